@@ -8,7 +8,8 @@ The ``.wfm`` reader is strict about structure and lenient about form: it accepts
 ends, UTF-8 or Latin-1 text, and extra comment or blank lines between items. A vertex listed more
 than once inside one unit has its displacements added up, as a program applying the entries one
 after another would do. Anything else that is wrong raises :class:`~candidefit.errors.InputError`
-naming the file and the line.
+naming the file and the line. The file must end with ``# END OF FILE`` so that a file cut
+short after a complete unit is still recognised as truncated.
 """
 
 from __future__ import annotations
@@ -51,8 +52,13 @@ _SECTIONS = {
     "GLOBAL MOTION": "global_motion",
     "END OF FILE": "end",
 }
-_REQUIRED = ("vertices", "faces", "animation_units", "shape_units")
-_FAP_UNIT_RE = re.compile(r"^[A-Z][A-Z0-9]{0,7}$")
+_REQUIRED = ("vertices", "faces", "animation_units", "shape_units", "end")
+# MPEG-4 facial animation parameter units (FAPU), optionally with the trailing 0 of the standard
+_FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")
+# plain ASCII decimal numbers only: no '1_000', no non-ASCII digits, no hex
+_FLOAT_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+_INT_RE = re.compile(r"[+-]?\d+", re.ASCII)
+_NONFINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
 
 
 def _unit_id(name: str) -> str:
@@ -260,20 +266,28 @@ def deform(model: CandideModel, s=None, a=None) -> np.ndarray:
 # Reading
 # ------------------------------------------------------------------------------------------
 
-def _decode(data: bytes, path) -> str:
-    if not data.strip():
-        raise InputError("empty model file", path)
-    if b"\x00" in data:
-        raise InputError("binary file, not a CANDIDE .wfm text file", path)
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        text = data.decode("latin-1")
+_CONTROL_RE = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
+
+
+def _decode(data: bytes | str, path) -> str:
+    """Text of a model file: UTF-8, else Latin-1; refuses empty and binary (NUL/control) data."""
+    if isinstance(data, bytes):
+        if b"\x00" in data:
+            raise InputError("binary file (NUL bytes), not a CANDIDE .wfm text file", path)
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
+    else:
+        text = data
     if text.startswith("\ufeff"):
         text = text[1:]
-    bad = sum(1 for ch in text if ord(ch) < 32 and ch not in "\r\n\t\f\v")
+    if not text.strip():
+        raise InputError("empty model file", path)
+    bad = _CONTROL_RE.search(text)
     if bad:
-        raise InputError("binary file (control characters), not a CANDIDE .wfm text file", path)
+        line = text.count("\n", 0, bad.start()) + 1
+        raise InputError("binary file (control characters), not a CANDIDE .wfm text file", path, line)
     return text
 
 
@@ -282,6 +296,8 @@ class _Lines:
 
     def __init__(self, text: str, path):
         self.lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+        if len(self.lines) > 1 and self.lines[-1] == "":
+            self.lines.pop()  # the final line end does not start another line
         self.i = 0
         self.path = path
 
@@ -318,22 +334,24 @@ def _floats(lines: _Lines, lineno: int, raw: str, n: int, what: str) -> list[flo
         raise lines.error(f"expected {n} numbers for {what}, found {len(parts)}: {raw!r}", lineno)
     out = []
     for p in parts:
-        try:
-            v = float(p)
-        except ValueError:
-            raise lines.error(f"not a number in {what}: {p!r}", lineno) from None
-        if not math.isfinite(v):
+        if p.lower() in _NONFINITE:
             raise lines.error(f"non-finite number in {what}: {p!r}", lineno)
+        if not _FLOAT_RE.fullmatch(p):
+            raise lines.error(f"not a number in {what}: {p!r}", lineno)
+        v = float(p)
+        if not math.isfinite(v):
+            raise lines.error(f"number out of range in {what}: {p!r}", lineno)
         out.append(v)
     return out
 
 
 def _int(lines: _Lines, lineno: int, tok: str, what: str) -> int:
+    if not _INT_RE.fullmatch(tok):
+        raise lines.error(f"expected an integer for {what}, found {tok!r}", lineno)
     try:
-        v = int(tok)
-    except ValueError:
-        raise lines.error(f"expected an integer for {what}, found {tok!r}", lineno) from None
-    return v
+        return int(tok)
+    except ValueError:  # more digits than Python converts
+        raise lines.error(f"integer too large for {what}: {tok[:20]!r}...", lineno) from None
 
 
 def _count(lines: _Lines, what: str) -> tuple[int, list]:
@@ -347,18 +365,29 @@ def _count(lines: _Lines, what: str) -> tuple[int, list]:
     return n, comments
 
 
+def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
+    """Name and FAP unit of a unit from the comment lines before its vertex count.
+
+    The name is the last non-empty comment before the count, or before a trailing FAP-unit
+    line (``# MNS``); earlier comments (separators, notes between units) are ignored.
+    """
+    texts = [c for _, c in comments if c]
+    fap = None
+    if len(texts) >= 2 and _FAP_UNIT_RE.match(texts[-1]):
+        fap = texts.pop()
+    name = texts[-1] if texts else ""
+    return re.sub(r"\s+", " ", name).strip(), fap
+
+
 def _read_units(lines: _Lines, n_vertices: int, what: str):
     n_units, _ = _count(lines, what)
     names, fap_units, columns = [], [], []
     for u in range(n_units):
         lineno, raw, comments = lines.next_data(f"{what} {u + 1} of {n_units}")
         if not comments:
-            raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line", lineno)
-        name = re.sub(r"\s+", " ", comments[0][1]).strip()
-        fap = None
-        for _, c in comments[1:]:
-            if _FAP_UNIT_RE.match(c):
-                fap = c
+            raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line "
+                              f"(the previous unit's vertex count too small?): {raw!r}", lineno)
+        name, fap = _unit_name(comments)
         parts = raw.split()
         if len(parts) != 1:
             raise lines.error(f"expected the number of vertices of unit {name!r}, found {raw!r}", lineno)
@@ -366,11 +395,12 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
         if k < 0:
             raise lines.error(f"negative vertex count in unit {name!r}", lineno)
         col = np.zeros(3 * n_vertices)
-        for _ in range(k):
-            ln, r, _c = lines.next_data(f"a vertex displacement of unit {name!r}")
+        for e in range(k):
+            ln, r, _c = lines.next_data(f"vertex displacement {e + 1} of {k} of unit {name!r}")
             parts = r.split()
             if len(parts) != 4:
-                raise lines.error(f"expected 'vertex dx dy dz' in unit {name!r}, found {r!r}", ln)
+                raise lines.error(f"expected 'vertex dx dy dz' (entry {e + 1} of {k} of unit {name!r}; "
+                                  f"its vertex count too large?), found {r!r}", ln)
             v = _int(lines, ln, parts[0], f"the vertex index in unit {name!r}")
             if not 0 <= v < n_vertices:
                 raise lines.error(f"vertex index {v} out of range 0..{n_vertices - 1} in unit {name!r}", ln)
@@ -417,10 +447,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
         If the file is empty, binary, truncated, or has a malformed or inconsistent item.
     """
     where = "<string>" if path is None else path
-    if isinstance(text, bytes):
-        text = _decode(text, where)
-    elif not text.strip():
-        raise InputError("empty model file", where)
+    text = _decode(text, where)
     lines = _Lines(text, where)
     found: dict[str, object] = {}
     fap_units = ()
@@ -493,7 +520,8 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
     if missing:
         names = {v: k for k, v in _SECTIONS.items()}
         raise lines.error("truncated or incomplete file: missing section(s) "
-                          + ", ".join(f"'# {names[m]}:'" for m in missing), len(lines.lines))
+                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
+                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
     # anything but comments after END OF FILE is an error too
     while lines.i < len(lines.lines):
         raw = lines.lines[lines.i].strip()
@@ -537,13 +565,16 @@ def read_wfm(path: str | Path) -> CandideModel:
         If the file cannot be read or is malformed (the message names the file and line).
     """
     path = Path(path)
+    return parse_wfm(_read_bytes(path), path)
+
+
+def _read_bytes(path: Path) -> bytes:
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except IsADirectoryError:
         raise InputError("is a directory, not a model file", path) from None
     except OSError as exc:
         raise InputError(f"cannot read model file: {exc.strerror or exc}", path) from None
-    return parse_wfm(data, path)
 
 
 # ------------------------------------------------------------------------------------------
@@ -570,7 +601,16 @@ def _format_units(M: np.ndarray, names, faps, header: str) -> list[str]:
 
 
 def format_wfm(model: CandideModel) -> str:
-    """The text of a ``.wfm`` file for ``model`` (LF line ends, full float precision)."""
+    """The text of a ``.wfm`` file for ``model`` (LF line ends, full float precision).
+
+    Raises
+    ------
+    ValueError
+        If a unit name or texture item could not be read back as written (line breaks).
+    """
+    for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
+        if "\n" in text or "\r" in text:
+            raise ValueError(f"unit name or texture item with a line break: {text!r}")
     out = ["# CANDIDE-3 model written by candidefit", "", "# VERTEX LIST:", str(model.n_vertices)]
     out += [" ".join(_fmt(x) for x in v) for v in model.vertices]
     out += ["", "# FACE LIST:", str(model.n_triangles)]
@@ -649,6 +689,8 @@ def find_model(path: str | Path | None = None) -> Path:
         if p.is_file():
             return p
         if how in ("explicit path", f"${MODEL_ENV_VAR}"):
+            if p.exists():  # a directory or special file: let read_wfm say what it is
+                return p
             raise InputError(f"model file not found ({how})", p)
     looked = "; ".join(f"{how}: {p}" for how, p in places)
     raise InputError(
@@ -673,6 +715,13 @@ def load_model(path: str | Path | None = None) -> CandideModel:
 def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
     """Validate ``source`` as a CANDIDE-3 model and copy it to the per-user data directory.
 
+    Parameters
+    ----------
+    source : str or Path
+        The ``.wfm`` file; it is parsed first, and nothing is written if it is invalid.
+    dest : str or Path, optional
+        Where to copy it (default :func:`user_model_path`); written atomically.
+
     Returns
     -------
     Path
@@ -681,10 +730,11 @@ def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
     from .io_utils import atomic_write_bytes
 
     source = Path(source)
-    read_wfm(source)  # validates; raises InputError naming the file and line
+    data = _read_bytes(source)
+    parse_wfm(data, source)  # validates; raises InputError naming the file and line
     dest = Path(dest) if dest is not None else user_model_path()
     try:
-        atomic_write_bytes(dest, source.read_bytes())
+        atomic_write_bytes(dest, data)
     except OSError as exc:
         raise InputError(f"cannot write model: {exc.strerror or exc}", dest) from None
     return dest
