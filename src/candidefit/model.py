@@ -384,7 +384,7 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
     names, fap_units, columns = [], [], []
     for u in range(n_units):
         lineno, raw, comments = lines.next_data(f"{what} {u + 1} of {n_units}")
-        if not comments:
+        if not any(c for _, c in comments):
             raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line "
                               f"(the previous unit's vertex count too small?): {raw!r}", lineno)
         name, fap = _unit_name(comments)
@@ -404,7 +404,11 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
             v = _int(lines, ln, parts[0], f"the vertex index in unit {name!r}")
             if not 0 <= v < n_vertices:
                 raise lines.error(f"vertex index {v} out of range 0..{n_vertices - 1} in unit {name!r}", ln)
-            col[3 * v: 3 * v + 3] += _floats(lines, ln, " ".join(parts[1:]), 3, f"unit {name!r}")
+            d = _floats(lines, ln, " ".join(parts[1:]), 3, f"unit {name!r}")
+            with np.errstate(over="ignore"):
+                col[3 * v: 3 * v + 3] += d
+            if not np.all(np.isfinite(col[3 * v: 3 * v + 3])):
+                raise lines.error(f"displacements of vertex {v} in unit {name!r} add up to infinity", ln)
         names.append(name)
         fap_units.append(fap)
         columns.append(col)
@@ -606,11 +610,14 @@ def format_wfm(model: CandideModel) -> str:
     Raises
     ------
     ValueError
-        If a unit name or texture item could not be read back as written (line breaks).
+        If a unit name or texture item could not be read back as written (empty name, line break).
     """
     for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
         if "\n" in text or "\r" in text:
             raise ValueError(f"unit name or texture item with a line break: {text!r}")
+    for name in (*model.shape_unit_names, *model.animation_unit_names):
+        if not name.strip():
+            raise ValueError("a unit with an empty name cannot be written (the reader needs a name line)")
     out = ["# CANDIDE-3 model written by candidefit", "", "# VERTEX LIST:", str(model.n_vertices)]
     out += [" ".join(_fmt(x) for x in v) for v in model.vertices]
     out += ["", "# FACE LIST:", str(model.n_triangles)]
