@@ -1,0 +1,519 @@
+"""Tests of candidefit.cameras: projections, Jacobians, rotations, DLT, decomposition, estimators."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from candidefit.cameras import (
+    R_FRONTAL,
+    Camera,
+    PinholeCamera,
+    ProjectiveCamera,
+    WeakPerspectiveCamera,
+    axis_angle_from_euler,
+    axis_angle_from_matrix,
+    camera_from_dict,
+    decompose_projective,
+    estimate_pinhole,
+    estimate_projective_dlt,
+    estimate_weak_perspective,
+    euler_from_axis_angle,
+    euler_from_rotation,
+    projective_to_pinhole,
+    reprojection_rmse,
+    rotation_from_euler,
+    rotation_matrix,
+    rotation_matrix_jacobian,
+)
+from candidefit.errors import InputError
+
+RNG = np.random.default_rng(20150518)
+FRONTAL_RVEC = np.array([math.pi, 0.0, 0.0])
+
+
+def head_points(n=30, rng=RNG):
+    """Non-coplanar points roughly the size of a head (2 units tall)."""
+    return rng.uniform(-1, 1, size=(n, 3)) * [0.8, 1.0, 0.5]
+
+
+def pose_rvec(yaw, pitch, roll):
+    return axis_angle_from_euler(yaw, pitch, roll)
+
+
+def numeric_jacobian(f, p, h=1e-6):
+    """Central differences of f (returning any shape) w.r.t. the vector p; derivative axis last."""
+    p = np.asarray(p, dtype=float)
+    cols = []
+    for i in range(p.size):
+        e = np.zeros_like(p)
+        e[i] = h
+        cols.append((f(p + e) - f(p - e)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def rel_err(a, b):
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
+
+
+def cameras():
+    rvec = pose_rvec(25, -10, 5)
+    return [
+        WeakPerspectiveCamera(rvec, 120.0, [320.0, 240.0]),
+        PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5]),
+        PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5], estimate_focal=True),
+        ProjectiveCamera(PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5]).matrix
+                         + RNG.normal(scale=1.0, size=(3, 4)) * [[1], [1], [1e-3]]),
+    ]
+
+
+CAMERA_IDS = ["weak", "pinhole", "pinhole+f", "projective"]
+
+
+# ----------------------------------------------------------------------------- rotations
+
+
+@pytest.mark.parametrize("rvec", [
+    [0.3, -0.2, 0.5], [2.0, 1.0, -0.5], [0.0, 0.0, 0.0], [1e-9, -2e-9, 3e-9],
+    [4e-4, -5e-4, 6e-4],            # below the Taylor threshold
+    [6e-4, -6e-4, 6e-4],            # just above it (|r| ~ 1.04e-3)
+    [math.pi - 1e-3, 0.0, 0.0], [0.0, 3.1, 0.05],
+])
+def test_rotation_jacobian_matches_finite_differences(rvec):
+    J = rotation_matrix_jacobian(rvec)
+    Jn = numeric_jacobian(rotation_matrix, rvec)
+    assert J.shape == (3, 3, 3)
+    assert rel_err(J, Jn) < 1e-6
+
+
+def test_rotation_jacobian_at_zero_is_generators():
+    J = rotation_matrix_jacobian(np.zeros(3))
+    # dR/dr_i = [e_i]_x
+    assert np.array_equal(J[:, :, 0], [[0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    assert np.array_equal(J[:, :, 1], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]])
+    assert np.array_equal(J[:, :, 2], [[0, -1, 0], [1, 0, 0], [0, 0, 0]])
+
+
+def test_rotation_batches_equal_loop():
+    r = RNG.normal(size=(5, 3))
+    r[0] = 0.0
+    R = rotation_matrix(r)
+    J = rotation_matrix_jacobian(r)
+    assert R.shape == (5, 3, 3) and J.shape == (5, 3, 3, 3)
+    for i in range(5):
+        np.testing.assert_allclose(R[i], rotation_matrix(r[i]), atol=1e-15)
+        np.testing.assert_allclose(J[i], rotation_matrix_jacobian(r[i]), atol=1e-15)
+        np.testing.assert_allclose(R[i] @ R[i].T, np.eye(3), atol=1e-14)
+
+
+def test_rodrigues_known_value_and_inverse():
+    R = rotation_matrix([0, 0, math.pi / 2])
+    np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    r = RNG.normal(size=(4, 3))
+    r /= np.linalg.norm(r, axis=1, keepdims=True) / RNG.uniform(0, 3, size=(4, 1))
+    np.testing.assert_allclose(axis_angle_from_matrix(rotation_matrix(r)), r, atol=1e-12)
+
+
+def test_axis_angle_rejects_non_rotation():
+    with pytest.raises(InputError, match="not a rotation"):
+        axis_angle_from_matrix(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(InputError, match="not a rotation"):
+        axis_angle_from_matrix(np.eye(3) * 2)
+    with pytest.raises(InputError):
+        rotation_matrix([1.0, np.nan, 0.0])
+
+
+def test_frontal_pose_is_zero_euler():
+    assert np.allclose(euler_from_rotation(R_FRONTAL), 0.0)
+    np.testing.assert_allclose(rotation_from_euler(0, 0, 0), R_FRONTAL, atol=0)
+    np.testing.assert_allclose(rotation_matrix(FRONTAL_RVEC), R_FRONTAL, atol=1e-15)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.floats(-89, 89), st.floats(-89, 89), st.floats(-179.9, 179.9))
+def test_euler_round_trip(yaw, pitch, roll):
+    R = rotation_from_euler(yaw, pitch, roll)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(euler_from_rotation(R), (yaw, pitch, roll), atol=1e-7)
+    np.testing.assert_allclose(euler_from_axis_angle(axis_angle_from_euler(yaw, pitch, roll)),
+                               (yaw, pitch, roll), atol=1e-7)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3))
+def test_rotation_euler_rotation_round_trip(rvec):
+    R = rotation_matrix(rvec)
+    np.testing.assert_allclose(rotation_from_euler(*euler_from_rotation(R)), R, atol=1e-12)
+
+
+def test_euler_batches():
+    yaw, pitch, roll = np.array([10.0, -20]), np.array([5.0, 30]), np.array([-40.0, 170])
+    R = rotation_from_euler(yaw, pitch, roll)
+    assert R.shape == (2, 3, 3)
+    y, p, r = euler_from_rotation(R)
+    np.testing.assert_allclose(np.stack([y, p, r]), np.stack([yaw, pitch, roll]), atol=1e-10)
+
+
+# ----------------------------------------------------------------------------- head pose signs
+
+
+FRONT = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 10.0], 1000.0, [320.0, 240.0])
+NOSE = np.array([[0.0, 0.0, 1.0]])
+
+
+def test_positive_yaw_turns_nose_to_viewers_right():
+    cam = PinholeCamera(pose_rvec(30, 0, 0), FRONT.t, 1000.0, FRONT.principal_point)
+    u, v = cam.project(NOSE)[0]
+    # R_y(30) nose = (sin30, 0, cos30) -> camera (0.5, 0, 10 - cos30)
+    assert u == pytest.approx(320 + 1000 * 0.5 / (10 - math.cos(math.radians(30))), abs=1e-9)
+    assert v == pytest.approx(240.0, abs=1e-9)
+    assert u > FRONT.project(NOSE)[0, 0]
+
+
+def test_positive_pitch_moves_nose_down():
+    cam = PinholeCamera(pose_rvec(0, 20, 0), FRONT.t, 1000.0, FRONT.principal_point)
+    u, v = cam.project(NOSE)[0]
+    s, c = math.sin(math.radians(20)), math.cos(math.radians(20))
+    # R_x(20) nose = (0, -sin20, cos20) -> camera (0, sin20, 10 - cos20): lower in the image
+    assert v == pytest.approx(240 + 1000 * s / (10 - c), abs=1e-9)
+    assert u == pytest.approx(320.0, abs=1e-9)
+    assert v > 240.0
+
+
+def test_positive_roll_is_counter_clockwise_in_image():
+    cam = PinholeCamera(pose_rvec(0, 0, 90), FRONT.t, 1000.0, FRONT.principal_point)
+    # the face's left (viewer's right) point (1, 0, 0) goes to the top of the image
+    u, v = cam.project([[1.0, 0.0, 0.0]])[0]
+    assert u == pytest.approx(320.0, abs=1e-9)
+    assert v == pytest.approx(240 - 100.0, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- projections
+
+
+def test_frontal_pinhole_known_projection():
+    X = np.array([[1.0, 2.0, 0.5], [1.0, 2.5, 0.5], [0.0, 0.0, 0.0]])
+    x = FRONT.project(X)
+    # camera coordinates (x, -y, 10 - z)
+    np.testing.assert_allclose(x[0], [320 + 1000 * 1 / 9.5, 240 - 1000 * 2 / 9.5], atol=1e-9)
+    np.testing.assert_allclose(x[2], [320, 240], atol=1e-12)
+    assert x[1, 1] < x[0, 1]  # larger model y appears higher = smaller pixel y
+    np.testing.assert_allclose(FRONT.depth(X), [9.5, 9.5, 10.0], atol=1e-12)
+    np.testing.assert_allclose(FRONT.camera_center, [0, 0, 10], atol=1e-12)
+
+
+def test_frontal_weak_perspective_known_projection():
+    cam = WeakPerspectiveCamera(FRONTAL_RVEC, 100.0, [320.0, 240.0])
+    np.testing.assert_allclose(cam.project([[1.0, 2.0, 0.7]]), [[420.0, 40.0]], atol=1e-9)
+
+
+def test_for_image_principal_point_is_pixel_centre():
+    cam = PinholeCamera.for_image(FRONTAL_RVEC, [0, 0, 10], 1000.0, 640, 480)
+    np.testing.assert_array_equal(cam.principal_point, [319.5, 239.5])
+    np.testing.assert_allclose(cam.project([[0.0, 0.0, 0.0]]), [[319.5, 239.5]], atol=1e-12)
+
+
+def test_matrix_reproduces_projection():
+    X = head_points(12)
+    for cam in cameras():
+        P = cam.matrix
+        assert P.shape == (3, 4)
+        q = np.column_stack([X, np.ones(len(X))]) @ P.T
+        np.testing.assert_allclose(q[:, :2] / q[:, 2:], cam.project(X), rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(ProjectiveCamera(P).project(X), cam.project(X), atol=1e-9)
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_batch_projection_equals_loop(cam):
+    Xb = RNG.normal(scale=0.5, size=(4, 7, 3))
+    xb = cam.project(Xb)
+    Jp, Jx = cam.jacobian_params(Xb), cam.jacobian_points(Xb)
+    assert xb.shape == (4, 7, 2)
+    assert Jp.shape == (4, 7, 2, cam.n_params) and Jx.shape == (4, 7, 2, 3)
+    for b in range(4):
+        np.testing.assert_array_equal(xb[b], cam.project(Xb[b]))
+        np.testing.assert_allclose(Jp[b], cam.jacobian_params(Xb[b]), rtol=1e-14, atol=1e-12)
+        np.testing.assert_allclose(Jx[b], cam.jacobian_points(Xb[b]), rtol=1e-14, atol=1e-12)
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_params_round_trip(cam):
+    p = cam.params
+    assert p.shape == (cam.n_params,)
+    assert cam.n_params == {WeakPerspectiveCamera: 6, ProjectiveCamera: 12}.get(
+        type(cam), 7 if getattr(cam, "estimate_focal", False) else 6)
+    cam2 = cam.with_params(p)
+    assert type(cam2) is type(cam)
+    np.testing.assert_array_equal(cam2.params, p)
+    assert isinstance(cam, Camera)
+    with pytest.raises(InputError, match="shape"):
+        cam.with_params(np.zeros(cam.n_params + 1))
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_jacobian_params_matches_finite_differences(cam):
+    X = head_points(10)
+    J = cam.jacobian_params(X)
+    Jn = numeric_jacobian(lambda p: cam.with_params(p).project(X), cam.params)
+    assert J.shape == (10, 2, cam.n_params)
+    assert rel_err(J, Jn) < 1e-6
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_jacobian_points_matches_finite_differences(cam):
+    X = head_points(10)
+    J = cam.jacobian_points(X)
+    # derivative of point n's projection w.r.t. point n (points are independent)
+    Jn = numeric_jacobian(lambda v: cam.project(v.reshape(-1, 3)), X.ravel())
+    Jn = Jn.reshape(10, 2, 10, 3)[np.arange(10), :, np.arange(10)]
+    assert J.shape == (10, 2, 3)
+    assert rel_err(J, Jn) < 1e-6
+
+
+def test_jacobian_params_at_zero_rotation():
+    cam = PinholeCamera([0.0, 0.0, 0.0], [0.0, 0.0, 5.0], 500.0, [0.0, 0.0], estimate_focal=True)
+    X = head_points(5)
+    Jn = numeric_jacobian(lambda p: cam.with_params(p).project(X), cam.params)
+    assert rel_err(cam.jacobian_params(X), Jn) < 1e-6
+
+
+def test_camera_validation():
+    with pytest.raises(InputError, match="scale"):
+        WeakPerspectiveCamera(FRONTAL_RVEC, -1.0, [0, 0])
+    with pytest.raises(InputError, match="focal_length"):
+        PinholeCamera(FRONTAL_RVEC, [0, 0, 1], 0.0, [0, 0])
+    with pytest.raises(InputError, match="rvec"):
+        PinholeCamera([0, 0], [0, 0, 1], 10.0, [0, 0])
+    with pytest.raises(InputError, match="rank"):
+        ProjectiveCamera(np.zeros((3, 4)))
+    with pytest.raises(InputError, match="3D points"):
+        FRONT.project(np.zeros((4, 2)))
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_dict_is_json_and_round_trips(cam):
+    d = json.loads(json.dumps(cam.to_dict()))
+    assert {"model", "matrix", "rvec", "yaw", "pitch", "roll", "translation"} <= set(d)
+    cam2 = camera_from_dict(d)
+    X = head_points(5)
+    np.testing.assert_allclose(cam2.project(X), cam.project(X), atol=1e-9)
+    np.testing.assert_allclose(cam2.params, cam.params, atol=1e-12)
+    if not isinstance(cam, ProjectiveCamera):
+        np.testing.assert_allclose((d["yaw"], d["pitch"], d["roll"]), (25, -10, 5), atol=1e-9)
+
+
+def test_pose_dict_contents():
+    d = FRONT.pose_dict()
+    assert d["focal_length"] == 1000.0 and d["translation"] == [0.0, 0.0, 10.0]
+    assert np.allclose([d["yaw"], d["pitch"], d["roll"]], 0.0)
+    w = WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).pose_dict()
+    assert w["scale"] == 3.0 and w["translation"] == [1.0, 2.0]
+    a = ProjectiveCamera(WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).matrix).pose_dict()
+    assert a["rvec"] is None  # affine camera: no K R t decomposition
+
+
+def test_camera_from_dict_errors():
+    with pytest.raises(InputError, match="unknown camera model"):
+        camera_from_dict({"model": "fisheye"})
+    with pytest.raises(InputError, match="scale"):
+        camera_from_dict({"model": "weak_perspective", "rvec": [0, 0, 0], "translation": [0, 0]})
+    with pytest.raises(InputError, match="mapping"):
+        camera_from_dict([1, 2])
+
+
+# ----------------------------------------------------------------------------- DLT
+
+
+def synthetic_camera():
+    K = np.array([[1100.0, 2.0, 310.0], [0.0, 1050.0, 250.0], [0.0, 0.0, 1.0]])
+    R = rotation_from_euler(35, -15, 20)
+    t = np.array([0.3, -0.1, 9.0])
+    return K, R, t, K @ np.column_stack([R, t])
+
+
+def test_dlt_recovers_camera_up_to_scale():
+    K, R, t, P = synthetic_camera()
+    X = head_points(20)
+    x = ProjectiveCamera(P).project(X)
+    Pe = estimate_projective_dlt(X, x)
+    a, b = Pe / np.linalg.norm(Pe), P / np.linalg.norm(P)
+    assert np.abs(a - np.sign(np.sum(a * b)) * b).max() < 1e-8
+    assert np.abs(ProjectiveCamera(Pe).project(X) - x).max() < 1e-6
+    # normalisation: unit third row of M, det M > 0, so P[2] @ X~ is the depth
+    assert np.linalg.norm(Pe[2, :3]) == pytest.approx(1.0)
+    assert np.linalg.det(Pe[:, :3]) > 0
+    depth = X @ R[2] + t[2]
+    np.testing.assert_allclose(np.column_stack([X, np.ones(20)]) @ Pe[2], depth, rtol=1e-8)
+
+
+def test_dlt_weights_drop_outliers():
+    _, _, _, P = synthetic_camera()
+    X = head_points(15)
+    x = ProjectiveCamera(P).project(X)
+    x_bad = x.copy()
+    x_bad[:3] += 50.0
+    w = np.ones(15)
+    w[:3] = 0.0
+    Pe = estimate_projective_dlt(X, x_bad, weights=w)
+    assert np.abs(ProjectiveCamera(Pe).project(X) - x).max() < 1e-6
+    Pu = estimate_projective_dlt(X, x_bad)
+    assert np.abs(ProjectiveCamera(Pu).project(X) - x).max() > 1.0
+
+
+def test_dlt_noise_gives_small_reprojection_error():
+    _, _, _, P = synthetic_camera()
+    rng = np.random.default_rng(1)
+    X = head_points(60, rng)
+    x = ProjectiveCamera(P).project(X)
+    Pe = estimate_projective_dlt(X, x + rng.normal(scale=0.5, size=x.shape))
+    assert reprojection_rmse(ProjectiveCamera(Pe), X, x) < 0.5
+
+
+def test_dlt_input_errors():
+    _, _, _, P = synthetic_camera()
+    X = head_points(10)
+    x = ProjectiveCamera(P).project(X)
+    with pytest.raises(InputError, match="at least 6"):
+        estimate_projective_dlt(X[:5], x[:5])
+    with pytest.raises(InputError, match="at least 6"):
+        estimate_projective_dlt(X, x, weights=[1, 1, 1, 1, 1, 0, 0, 0, 0, 0])
+    Xn = X.copy()
+    Xn[2, 1] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        estimate_projective_dlt(Xn, x)
+    xn = x.copy()
+    xn[0, 0] = np.inf
+    with pytest.raises(InputError, match="NaN"):
+        estimate_projective_dlt(X, xn)
+    Xp = X.copy()
+    Xp[:, 2] = 0.3 * Xp[:, 0] - 0.2 * Xp[:, 1] + 1.0  # one plane
+    with pytest.raises(InputError, match="coplanar"):
+        estimate_projective_dlt(Xp, ProjectiveCamera(P).project(Xp))
+    Xl = np.outer(np.linspace(-1, 1, 10), [0.3, 0.5, 0.2]) + [0.1, 0.0, 0.2]
+    with pytest.raises(InputError, match="collinear"):
+        estimate_projective_dlt(Xl, ProjectiveCamera(P).project(Xl))
+    with pytest.raises(InputError, match="image points are collinear"):
+        estimate_projective_dlt(X, np.column_stack([x[:, 0], 2 * x[:, 0] + 1]))
+    with pytest.raises(InputError, match="coincide"):
+        estimate_projective_dlt(np.ones((8, 3)), np.ones((8, 2)))
+    with pytest.raises(InputError, match="image points"):
+        estimate_projective_dlt(X, x[:9])
+    with pytest.raises(InputError, match="weights"):
+        estimate_projective_dlt(X, x, weights=-np.ones(10))
+
+
+# ----------------------------------------------------------------------------- decomposition
+
+
+def test_decomposition_recovers_K_R_t():
+    K, R, t, P = synthetic_camera()
+    for scale in (1.0, -3.7, 1e-3):
+        Ke, Re, te = decompose_projective(scale * P)
+        np.testing.assert_allclose(Ke, K, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(Re, R, atol=1e-12)
+        np.testing.assert_allclose(te, t, atol=1e-12)
+        assert np.linalg.det(Re) == pytest.approx(1.0)
+        assert np.all(np.diag(Ke) > 0)
+
+
+def test_decomposition_of_dlt_estimate():
+    K, R, t, P = synthetic_camera()
+    X = head_points(20)
+    Ke, Re, te = decompose_projective(estimate_projective_dlt(X, ProjectiveCamera(P).project(X)))
+    np.testing.assert_allclose(Ke, K, rtol=1e-7, atol=1e-5)
+    np.testing.assert_allclose(Re, R, atol=1e-8)
+    np.testing.assert_allclose(te, t, atol=1e-7)
+
+
+def test_decomposition_rejects_affine_camera():
+    with pytest.raises(InputError, match="not a finite camera"):
+        decompose_projective(WeakPerspectiveCamera(FRONTAL_RVEC, 2.0, [0, 0]).matrix)
+    with pytest.raises(InputError):
+        decompose_projective(np.ones((3, 3)))
+
+
+def test_projective_to_pinhole():
+    cam = PinholeCamera(pose_rvec(-40, 10, 3), [0.2, 0.1, 7.0], 850.0, [300.0, 200.0])
+    pin = projective_to_pinhole(-2.0 * cam.matrix)
+    np.testing.assert_allclose(pin.params, cam.params, atol=1e-10)
+    assert pin.focal_length == pytest.approx(850.0)
+    np.testing.assert_allclose(pin.principal_point, [300, 200], atol=1e-9)
+    # skew/aspect are discarded: focal length is the mean of fx and fy
+    K, R, t, P = synthetic_camera()
+    assert projective_to_pinhole(P).focal_length == pytest.approx((1100 + 1050) / 2)
+
+
+# ----------------------------------------------------------------------------- estimators
+
+
+def test_weak_perspective_recovered_exactly():
+    cam = WeakPerspectiveCamera(pose_rvec(-30, 15, -8), 140.0, [300.0, 260.0])
+    X = head_points(15)
+    est = estimate_weak_perspective(X, cam.project(X))
+    np.testing.assert_allclose(est.params, cam.params, atol=1e-9)
+    est2 = estimate_weak_perspective(X, cam.project(X), refine=True)
+    np.testing.assert_allclose(est2.params, cam.params, atol=1e-9)
+
+
+def test_weak_perspective_errors():
+    X = head_points(6)
+    with pytest.raises(InputError, match="at least 4"):
+        estimate_weak_perspective(X[:3], np.zeros((3, 2)))
+    X[:, 2] = 0.0
+    with pytest.raises(InputError, match="coplanar"):
+        estimate_weak_perspective(X, X[:, :2] * 10)
+
+
+@pytest.mark.parametrize("pose", [(0, 0, 0), (40, -20, 10), (-60, 25, -30)])
+def test_estimate_pinhole_recovers_pose(pose):
+    cam = PinholeCamera.for_image(pose_rvec(*pose), [0.15, -0.1, 6.0], 800.0, 640, 480)
+    X = head_points(25)
+    x = cam.project(X)
+    est = estimate_pinhole(X, x, 800.0, cam.principal_point)
+    assert not est.estimate_focal
+    np.testing.assert_allclose(est.params, cam.params, atol=1e-6)
+    np.testing.assert_allclose(euler_from_rotation(est.R), pose, atol=1e-6)
+    assert reprojection_rmse(est, X, x) < 1e-6
+
+
+def test_estimate_pinhole_with_focal_length():
+    cam = PinholeCamera.for_image(pose_rvec(20, 10, -5), [0.1, 0.1, 5.0], 700.0, 640, 480)
+    X = head_points(25)
+    est = estimate_pinhole(X, cam.project(X), None, cam.principal_point)
+    assert est.estimate_focal and est.n_params == 7
+    assert est.focal_length == pytest.approx(700.0, rel=1e-6)
+    np.testing.assert_allclose(est.params[:6], cam.params, atol=1e-6)
+
+
+def test_estimate_pinhole_candide_model():
+    from candidefit.model import load_model
+
+    try:
+        model = load_model()
+    except Exception as e:  # pragma: no cover - shared data missing
+        pytest.skip(f"CANDIDE-3 model not available: {e}")
+    X = model.vertices[model.used_vertices] if hasattr(model, "used_vertices") else model.vertices
+    cam = PinholeCamera.for_image(pose_rvec(30, -10, 5), [0.0, 0.0, 8.0], 1000.0, 800, 600)
+    x = cam.project(X)
+    est = estimate_pinhole(X, x, 1000.0, cam.principal_point)
+    np.testing.assert_allclose(est.params, cam.params, atol=1e-6)
+    rng = np.random.default_rng(3)
+    noisy = estimate_pinhole(X, x + rng.normal(scale=1.0, size=x.shape), 1000.0,
+                             cam.principal_point, loss="huber", f_scale=2.0)
+    np.testing.assert_allclose(euler_from_rotation(noisy.R), (30, -10, 5), atol=2.0)
+
+
+def test_estimate_pinhole_errors():
+    X = head_points(8)
+    with pytest.raises(InputError, match="principal_point"):
+        estimate_pinhole(X, X[:, :2], 800.0, None)
+    with pytest.raises(InputError, match="at least 6"):
+        estimate_pinhole(X[:5], X[:5, :2], None, [0, 0])
+    with pytest.raises(InputError, match="focal_length"):
+        estimate_pinhole(X, X[:, :2], -1.0, [0, 0])
