@@ -40,7 +40,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -88,15 +89,15 @@ _NULLSPACE_TOL = 1e-10  # relative second-smallest singular value of the DLT mat
 
 def _skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrices ``[v]_x`` of vectors ``v`` (..., 3) -> (..., 3, 3)."""
-    z = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
-            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
-            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
-        ],
-        axis=-2,
-    )
+    S = np.zeros(v.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+_GENERATORS = _skew(np.eye(3))  # _GENERATORS[i] = [e_i]_x
+_GENERATORS.setflags(write=False)
 
 
 def _as_rvec(rvec: Any, name: str = "rvec") -> np.ndarray:
@@ -194,7 +195,7 @@ def rotation_matrix_jacobian(rvec: Any) -> np.ndarray:
     D = np.where(small, -1 / 12 + th2 / 180 - th2**2 / 6720, (ts * s - 2 * (1 - c)) / ts**4)
     K = _skew(r)  # (..., 3, 3)
     K2 = K @ K
-    E = np.broadcast_to(_skew(np.eye(3)), r.shape[:-1] + (3, 3, 3))  # E[..., i] = [e_i]_x
+    E = np.broadcast_to(_GENERATORS, r.shape[:-1] + (3, 3, 3))  # E[..., i, :, :] = [e_i]_x
     Kb = K[..., None, :, :]  # (..., 1, 3, 3)
     K2b = K2[..., None, :, :]
     ri = r[..., :, None, None]  # (..., 3, 1, 1)
@@ -272,6 +273,11 @@ def _points(X: Any) -> np.ndarray:
     if X.ndim not in (2, 3) or X.shape[-1] != 3:
         raise InputError(f"3D points must have shape (N, 3) or (B, N, 3), got {X.shape}")
     return X
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _frozen_array(value: Any, shape: tuple, name: str) -> np.ndarray:
@@ -364,10 +370,14 @@ class WeakPerspectiveCamera:
         object.__setattr__(self, "scale", _positive(self.scale, "scale"))
         object.__setattr__(self, "t", _frozen_array(self.t, (2,), "t"))
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
-        """Rotation matrix (3, 3)."""
-        return rotation_matrix(self.rvec)
+        """Rotation matrix (3, 3), read-only."""
+        return _readonly(rotation_matrix(self.rvec))
+
+    @cached_property
+    def _R_jac(self) -> np.ndarray:
+        return _readonly(rotation_matrix_jacobian(self.rvec))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -402,7 +412,7 @@ class WeakPerspectiveCamera:
         X = _points(X)
         R = self.R
         J = np.zeros(X.shape[:-1] + (2, 6))
-        J[..., :3] = self.scale * _rotation_jacobian_points(rotation_matrix_jacobian(self.rvec), X)[..., :2, :]
+        J[..., :3] = self.scale * _rotation_jacobian_points(self._R_jac, X)[..., :2, :]
         J[..., 3] = X @ R[:2].T
         J[..., 0, 4] = 1.0
         J[..., 1, 5] = 1.0
@@ -474,10 +484,14 @@ class PinholeCamera:
         w, h = _positive(width, "width"), _positive(height, "height")
         return cls(rvec, t, focal_length, [(w - 1) / 2, (h - 1) / 2], estimate_focal)
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray:
-        """Rotation matrix (3, 3)."""
-        return rotation_matrix(self.rvec)
+        """Rotation matrix (3, 3), read-only."""
+        return _readonly(rotation_matrix(self.rvec))
+
+    @cached_property
+    def _R_jac(self) -> np.ndarray:
+        return _readonly(rotation_matrix_jacobian(self.rvec))
 
     @property
     def K(self) -> np.ndarray:
@@ -539,7 +553,7 @@ class PinholeCamera:
         Xc = X @ self.R.T + self.t
         D = self._dproj(Xc)
         J = np.zeros(X.shape[:-1] + (2, self.n_params))
-        J[..., :3] = D @ _rotation_jacobian_points(rotation_matrix_jacobian(self.rvec), X)
+        J[..., :3] = D @ _rotation_jacobian_points(self._R_jac, X)
         J[..., 3:6] = D
         if self.estimate_focal:
             J[..., 6] = Xc[..., :2] / Xc[..., 2:3]
@@ -944,8 +958,15 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
     def jac(p):
         return (cam.with_params(p).jacobian_params(X) * sw).reshape(-1, cam.n_params)
 
-    res = scipy.optimize.least_squares(fun, cam.params, jac=jac, method="trf", loss=loss,
-                                       f_scale=f_scale, x_scale="jac", ftol=1e-14,
+    # keep the scale / focal length positive during the iterations (bounded trust region)
+    p0 = cam.params
+    lower = np.full(cam.n_params, -np.inf)
+    if isinstance(cam, WeakPerspectiveCamera):
+        lower[3] = 1e-6 * p0[3]
+    elif isinstance(cam, PinholeCamera) and cam.estimate_focal:
+        lower[6] = 1e-6 * p0[6]
+    res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, np.inf), method="trf",
+                                       loss=loss, f_scale=f_scale, x_scale="jac", ftol=1e-14,
                                        xtol=1e-14, gtol=1e-14, max_nfev=200)
     try:
         return cam.with_params(res.x), float(res.cost)
