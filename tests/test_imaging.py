@@ -272,19 +272,25 @@ def test_missing_and_empty_video_raise(tmp_path):
     _raises_naming(p, iter_video_frames)
 
 
-def test_truncated_video_raises_or_warns(tmp_path):
+def test_truncated_video_warns(tmp_path):
     path = tmp_path / "clip.avi"
+    rng = np.random.default_rng(0)
     with VideoOverlayWriter(path, fps=10.0) as w:
-        for f in _synthetic_frames(20):
-            w.write(f)
+        for _ in range(20):
+            w.write(rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8))
     cut = tmp_path / "cut.avi"
     data = path.read_bytes()
-    cut.write_bytes(data[: len(data) // 2])
-    try:
-        frames = iter_video_frames(cut)
-    except InputError as err:  # header unusable: an error naming the file
-        assert err.path == str(cut)
-        return
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # MJPG frames in AVI: the header survives
     with pytest.warns(UserWarning, match="truncated"):
-        n = sum(1 for _ in frames)
-    assert 0 < n < 20
+        n = sum(1 for _ in iter_video_frames(cut))
+    assert 5 <= n < 20
+
+
+def test_truncated_mp4_raises(tmp_path):
+    path = tmp_path / "clip.mp4"
+    with VideoOverlayWriter(path, fps=10.0) as w:
+        for f in _synthetic_frames(10):
+            w.write(f)
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(path.read_bytes()[:-200])  # the moov index is written last
+    _raises_naming(cut, iter_video_frames)
