@@ -573,6 +573,7 @@ def read_wfm(path: str | Path) -> CandideModel:
 
 
 def _read_bytes(path: Path) -> bytes:
+    """Contents of ``path``; a missing file, directory or unreadable file is an InputError."""
     try:
         return path.read_bytes()
     except IsADirectoryError:
