@@ -1,0 +1,344 @@
+"""Tests of candidefit.landmarks: schemes, scheme CSV files, landmark readers and writer."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from candidefit.errors import InputError
+from candidefit.landmarks import (
+    IBUG49_FROM_IBUG68,
+    IBUG68_NAMES,
+    LandmarkScheme,
+    all_vertices,
+    format_pts,
+    get_scheme,
+    ibug49,
+    ibug68,
+    inter_ocular_distance,
+    read_landmarks,
+    write_pts,
+)
+from candidefit.model import load_model
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+IMAGES = SHARED / "images"
+SHARED_TABLE = SHARED / "landmarks" / "ibug68_to_candide3.csv"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+# ------------------------------------------------------------------------------------------
+# schemes
+# ------------------------------------------------------------------------------------------
+
+def test_ibug68_counts():
+    s = ibug68()
+    assert s.n_points == 68 and len(s) == 50 and s.n_pairs == 50
+    assert int(s.contour.sum()) == 9
+    np.testing.assert_array_equal(s.point_indices[s.contour], [0, 2, 4, 7, 8, 9, 12, 14, 16])
+    assert len(s.point_names) == 68 and s.point_names[36] == "right eye outer corner"
+    assert len(set(s.vertex_indices.tolist())) == 50  # no vertex used twice
+
+
+def test_ibug68_vertices_used_and_in_range(model):
+    s = ibug68()
+    assert s.vertex_indices.min() >= 0 and s.vertex_indices.max() < model.n_vertices
+    assert np.isin(s.vertex_indices, model.used_vertices).all()
+
+
+def test_ibug68_left_right_symmetry(model):
+    s, V = ibug68(), model.vertices
+    x = {p: V[v, 0] for p, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist())}
+    assert x[36] < 0 < x[45]  # outer eye corners: subject's right eye has negative model x
+    assert x[39] < 0 < x[42] and x[48] < 0 < x[54] and x[17] < 0 < x[26] and x[0] < 0 < x[16]
+    # every pair of mirror points maps to a mirror pair of vertices (CANDIDE-3 is symmetric)
+    mirror = {0: 16, 2: 14, 4: 12, 7: 9, 17: 26, 19: 24, 21: 22, 31: 35, 36: 45, 37: 44, 38: 43,
+              39: 42, 40: 47, 41: 46, 48: 54, 49: 53, 50: 52, 59: 55, 60: 64, 61: 63, 67: 65}
+    for a, b in mirror.items():
+        va, vb = V[s.vertex_of(a)], V[s.vertex_of(b)]
+        np.testing.assert_allclose(va * [-1, 1, 1], vb, atol=1e-9, err_msg=f"points {a}, {b}")
+        assert va[0] < 0, f"point {a} is on the subject's right"
+    for p in (8, 28, 30, 33, 51, 57, 62, 66):  # midline points
+        assert V[s.vertex_of(p), 0] == 0.0
+
+
+def test_ibug68_semantics(model):
+    """Vertical order and the eyelid/lip vertices the animation units move."""
+    s, V, A = ibug68(), model.vertices, model.A.reshape(model.n_vertices, 3, -1)
+    y = lambda p: V[s.vertex_of(p), 1]  # noqa: E731
+    assert y(19) > y(37) > y(36) > y(41) > y(30) > y(33) > y(51) > y(62) >= y(66) > y(57) > y(8)
+    assert V[s.vertex_of(30), 2] == V[:, 2].max()  # nose tip is the frontmost vertex
+    # upper-lid points move down and lower-lid points up with "Eyes closed" (lid margins)
+    k = model.animation_unit_index("AUV6")
+    for p in (37, 38, 43, 44):
+        assert A[s.vertex_of(p), 1, k] < 0
+    for p in (40, 41, 46, 47):
+        assert A[s.vertex_of(p), 1, k] > 0
+    # lower inner lip moves with jaw drop, upper inner lip does not
+    k = model.animation_unit_index("AUV11")
+    for p in (65, 66, 67):
+        assert A[s.vertex_of(p), 1, k] < 0
+    for p in (61, 62, 63):
+        assert A[s.vertex_of(p), 1, k] == 0
+
+
+def test_ibug49():
+    s = ibug49()
+    assert s.n_points == 49 and len(s) == 39 and not s.contour.any()
+    assert len(IBUG49_FROM_IBUG68) == 49 and 60 not in IBUG49_FROM_IBUG68 and 64 not in IBUG49_FROM_IBUG68
+    full = ibug68()
+    for p49, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist()):
+        assert full.vertex_of(IBUG49_FROM_IBUG68[p49]) == v
+    assert s.point_names[0] == IBUG68_NAMES[17]
+    lm68 = np.arange(68 * 2, dtype=float).reshape(68, 2)
+    f49, v49 = s.select(lm68[list(IBUG49_FROM_IBUG68)])
+    f68, v68 = full.without_contour().select(lm68)
+    keep = ~np.isin(v68, [88, 89])
+    np.testing.assert_array_equal(f49, f68[keep])
+    np.testing.assert_array_equal(v49, v68[keep])
+
+
+def test_all_vertices(model):
+    s = all_vertices(model)
+    assert s.n_points == 104 == len(s) and not s.contour.any()
+    np.testing.assert_array_equal(s.vertex_indices, model.used_vertices)
+    np.testing.assert_array_equal(s.point_indices, np.arange(104))
+    assert get_scheme("all", model) == s
+
+
+def test_select_and_without_contour():
+    s = ibug68()
+    lm = np.random.default_rng(0).normal(size=(68, 2))
+    f, v = s.select(lm)
+    np.testing.assert_array_equal(f, lm[s.point_indices])
+    np.testing.assert_array_equal(v, s.vertex_indices)
+    fb, _ = s.select(np.stack([lm, lm + 1]))
+    assert fb.shape == (2, 50, 2)
+    np.testing.assert_array_equal(fb[1], lm[s.point_indices] + 1)
+    nc = s.without_contour()
+    assert len(nc) == 41 and not nc.contour.any() and nc.n_points == 68
+    with pytest.raises(InputError, match="68 landmarks"):
+        s.select(lm[:49])
+
+
+def test_to_dict_round_trip():
+    for s in (ibug68(), ibug49()):
+        d = json.loads(json.dumps(s.to_dict()))
+        assert d["n_pairs"] == len(s) and d["pairs"][0]["point"] == int(s.point_indices[0])
+        assert LandmarkScheme.from_dict(d) == s
+
+
+def test_get_scheme_names():
+    assert get_scheme("ibug68") == ibug68()
+    assert get_scheme("IBUG49") == ibug49()
+    with pytest.raises(InputError, match="unknown landmark scheme 'ibug70'"):
+        get_scheme("ibug70")
+
+
+def test_get_scheme_shared_csv(model):
+    s = get_scheme(SHARED_TABLE, model)
+    assert s.n_points == 68 and len(s) == 46
+    assert s.vertex_of(31) == 59 and ibug68().vertex_of(31) == 112  # the uncorrected table
+
+
+def _write(tmp_path, name, text, mode="w"):
+    p = tmp_path / name
+    if isinstance(text, bytes):
+        p.write_bytes(text)
+    else:
+        p.write_text(text, newline="")
+    return p
+
+
+def test_scheme_csv_contour_column(tmp_path, model):
+    p = _write(tmp_path, "mine.csv", "# my scheme\npoint,vertex,contour\n0,62,1\n36,53,0\n45,20,false\n")
+    s = get_scheme(str(p), model)
+    assert s.name == "mine" and s.n_points == 46 and len(s) == 3
+    np.testing.assert_array_equal(s.contour, [True, False, False])
+
+
+@pytest.mark.parametrize("text, line, match", [
+    ("point,vertex\n1,2\n3,x\n", 3, "not an integer"),
+    ("point,vertex\n1,2\n3,113\n", 3, "out of range"),
+    ("point,vertex\n1,2\n3,-1\n", 3, "out of range"),
+    ("point,vertex\n1,2\n2,3\n\n1,5\n", 5, "listed twice"),
+    ("point,vertex\n1,2,3\n", 2, "expected 2 columns"),
+    ("point,vertex\n1,4\n", 2, "used by no triangle"),
+    ("point,vertex,contour\n1,2,maybe\n", 2, "contour"),
+    ("a,b\n1,2\n", 1, "header"),
+    ("point,vertex\n-1,2\n", 2, "negative"),
+])
+def test_scheme_csv_errors(tmp_path, model, text, line, match):
+    p = _write(tmp_path, "bad.csv", text)
+    with pytest.raises(InputError, match=match) as ei:
+        get_scheme(p, model)
+    assert ei.value.path == str(p) and ei.value.line == line
+    assert str(ei.value).startswith(f"{p}:{line}: ")
+
+
+def test_scheme_csv_missing_and_empty(tmp_path, model):
+    with pytest.raises(InputError, match="not found"):
+        get_scheme(tmp_path / "nope.csv", model)
+    with pytest.raises(InputError, match="empty"):
+        get_scheme(_write(tmp_path, "e.csv", ""), model)
+    with pytest.raises(InputError, match="no pairs"):
+        get_scheme(_write(tmp_path, "h.csv", "point,vertex\n"), model)
+
+
+# ------------------------------------------------------------------------------------------
+# landmark files
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["einstein.pts", "image_0010.pts"])
+def test_shared_pts(name):
+    lm = read_landmarks(IMAGES / name, n_points=68)
+    assert lm.shape == (68, 2) and lm.dtype == np.float64 and np.isfinite(lm).all()
+    # outer eye corners well apart; subject's right eye (36) is left of the left eye (45) in the image
+    assert lm[36, 0] < lm[45, 0] and inter_ocular_distance(lm) > 20
+
+
+def test_einstein_first_point():
+    lm = read_landmarks(IMAGES / "einstein.pts")
+    np.testing.assert_allclose(lm[0], [357.417253, 308.455774])
+    np.testing.assert_allclose(lm[-1], [400.650249, 350.577847])
+
+
+def test_inter_ocular_distance():
+    lm = np.zeros((68, 2))
+    lm[36], lm[45] = [10, 20], [13, 24]
+    assert inter_ocular_distance(lm) == 5.0
+    np.testing.assert_allclose(inter_ocular_distance(np.stack([lm, 2 * lm])), [5.0, 10.0])
+    with pytest.raises(InputError):
+        inter_ocular_distance(np.zeros((49, 2)))
+
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 80), st.just(2)), elements=finite))
+def test_pts_round_trip(tmp_path_factory, lm):
+    p = tmp_path_factory.mktemp("rt") / "x.pts"
+    write_pts(p, lm)
+    np.testing.assert_array_equal(read_landmarks(p, n_points=len(lm)), lm)
+    assert not [q for q in p.parent.iterdir() if q.name != "x.pts"]  # no temporary left behind
+
+
+def test_write_pts_rejects_bad_arrays(tmp_path):
+    for bad in (np.zeros((3, 3)), np.array([[0.0, np.nan]]), np.zeros((0, 2))):
+        with pytest.raises(InputError):
+            write_pts(tmp_path / "b.pts", bad)
+    assert not list(tmp_path.iterdir())
+
+
+def test_pts_lenient_whitespace_crlf(tmp_path):
+    p = _write(tmp_path, "a.pts", "version:1\r\n  n_points:   3 \r\n\r\n{\r\n 1  2\r\n3\t4\r\n5 6 \r\n}\r\n\r\n")
+    np.testing.assert_array_equal(read_landmarks(p), [[1, 2], [3, 4], [5, 6]])
+
+
+def test_csv_variants(tmp_path):
+    want = [[1.5, 2.0], [3.0, 4.0], [5.0, 6.0]]
+    for text in ("1.5,2\n3,4\n5,6\n", "x,y\n1.5,2\n3,4\n5,6\n", "index,x,y\n2,5,6\n0,1.5,2\n1,3,4\n",
+                 "2,5,6\r\n0,1.5,2\r\n1,3,4\r\n", "# c\n\nx, y\n1.5, 2\n3, 4\n5, 6\n"):
+        np.testing.assert_array_equal(read_landmarks(_write(tmp_path, "a.csv", text)), want)
+
+
+def test_json_variants(tmp_path):
+    want = [[1.5, 2.0], [3.0, 4.0]]
+    for obj in (want, {"landmarks": want}, {"points": want, "image": "x.jpg"}):
+        p = _write(tmp_path, "a.json", json.dumps(obj, indent=1))
+        np.testing.assert_array_equal(read_landmarks(p, n_points=2), want)
+
+
+PTS_OK = "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n"
+
+
+@pytest.mark.parametrize("name, text, line, match", [
+    ("a.pts", "version: 1\nn_points: 3\n1 2\n3 4\n5 6\n}\n", 3, "missing '{'"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n", 6, "missing '}'"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\n3 4\n}\n", 6, "n_points: 3"),
+    ("a.pts", "version: 1\nn_points: 2\n{\n1 2\n3 4\n5 6\n}\n", 6, "more points"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\n3 x\n5 6\n}\n", 5, "not a number"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\n3 nan\n5 6\n}\n", 5, "not finite"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\ninf 4\n5 6\n}\n", 5, "not finite"),
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\n3 4 7\n5 6\n}\n", 5, "3 fields"),
+    ("a.pts", "version: 1\nn_points: three\n{\n}\n", 2, "not an integer"),
+    ("a.pts", "version: 1\n{\n1 2\n}\n", 2, "missing 'n_points:'"),
+    ("a.pts", PTS_OK + "7 8\n", 8, "after the closing"),
+    ("a.pts", "", 1, "empty"),
+    ("a.pts", "  \n\n", 1, "empty"),
+    ("a.pts", b"version: 1\nn_points: 1\n{\n\x00\x01\x02\n}\n", 4, "binary"),
+    ("a.pts", b"\x89PNG\r\n\x1a\n\xff\xfe", 1, "binary|UTF-8"),
+    ("a.csv", "1,2\n3,4,5\n", 2, "columns"),
+    ("a.csv", "x,y\n1,2\n3\n", 3, "columns"),
+    ("a.csv", "x,y\n1,2\n3,abc\n", 3, "not a number"),
+    ("a.csv", "1,2\nNaN,4\n", 2, "not finite"),
+    ("a.csv", "1,2\n-inf,4\n", 2, "not finite"),
+    ("a.csv", "index,x,y\n0,1,2\n0,3,4\n", 3, "listed twice"),
+    ("a.csv", "index,x,y\n0,1,2\n5,3,4\n", 3, "out of range"),
+    ("a.csv", "x,y\n", 1, "no points"),
+    ("a.csv", "1\n2\n", 1, "columns"),
+    ("a.json", "[[1, 2],\n [3, 4],\n [5]]", 3, r"must be \[x, y\]"),
+    ("a.json", "[[1, 2],\n [3, \"4\"]]", 2, "not a number"),
+    ("a.json", "[[1, 2],\n [NaN, 4]]", 2, "not finite"),
+    ("a.json", "[[1, 2],\n [Infinity, 4]]", 2, "not finite"),
+    ("a.json", "[[1, 2],\n [3, true]]", 2, "not a number"),
+    ("a.json", "[[1, 2],\n [3, 4]\n", 3, "invalid JSON"),
+    ("a.json", "{\"image\": 1,\n \"landmarks\": [\n  [1, 2],\n  [3, 4, 5]]}", 4, r"must be \[x, y\]"),
+    ("a.json", "{\"image\": 1}", 1, "no 'landmarks'"),
+    ("a.json", "\n{\"points\": 3}", 2, "JSON list"),
+    ("a.json", "[]", 1, "empty landmark list"),
+])
+def test_malformed_files(tmp_path, name, text, line, match):
+    p = _write(tmp_path, name, text)
+    with pytest.raises(InputError, match=match) as ei:
+        read_landmarks(p)
+    assert ei.value.path == str(p)
+    assert ei.value.line == line, str(ei.value)
+
+
+@pytest.mark.parametrize("name, text, line", [
+    ("a.pts", PTS_OK, 2),
+    ("a.csv", "x,y\n1,2\n3,4\n5,6\n", 4),
+    ("a.json", "[[1, 2],\n [3, 4],\n [5, 6]]", 3),
+])
+def test_n_points_mismatch(tmp_path, name, text, line):
+    p = _write(tmp_path, name, text)
+    assert read_landmarks(p, n_points=3).shape == (3, 2)
+    with pytest.raises(InputError, match="expected 68 landmarks, the file has 3") as ei:
+        read_landmarks(p, n_points=68)
+    assert ei.value.path == str(p) and ei.value.line == line
+    with pytest.raises(InputError, match="expected 2 landmarks") as ei:
+        read_landmarks(p, n_points=2)
+    assert ei.value.line is not None
+
+
+def test_unknown_extension_and_missing_file(tmp_path):
+    p = _write(tmp_path, "a.txt", PTS_OK)
+    with pytest.raises(InputError, match="unknown landmark file type '.txt'") as ei:
+        read_landmarks(p)
+    assert ei.value.path == str(p)
+    with pytest.raises(InputError, match="cannot read") as ei:
+        read_landmarks(tmp_path / "missing.pts")
+    assert ei.value.path == str(tmp_path / "missing.pts")
+    with pytest.raises(InputError, match="directory"):
+        read_landmarks(_mkdir(tmp_path / "d.pts"))
+
+
+def _mkdir(p):
+    p.mkdir()
+    return p
+
+
+def test_format_pts_text():
+    assert format_pts([[1.0, 2.5]]) == "version: 1\nn_points: 1\n{\n1.0 2.5\n}\n"
