@@ -1,0 +1,181 @@
+"""The result of a fit and its JSON form.
+
+Data flows one way: landmarks → :func:`candidefit.fitting.fit_landmarks` → :class:`FitResult`
+→ outputs (JSON, meshes, overlays, tables).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["FitResult"]
+
+
+def _clean(x):
+    """Make ``x`` JSON-able (NumPy to lists, non-finite floats to None)."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """A fitted CANDIDE-3 face.
+
+    Attributes
+    ----------
+    method : str
+        The procedure (``DLT-S-lambda``, ``A6-WP``, …).
+    camera : object
+        The fitted camera (``ProjectiveCamera``, ``PinholeCamera`` or ``WeakPerspectiveCamera``
+        from :mod:`candidefit.cameras`); ``camera.project(v)`` maps model vertices to pixels.
+    pose_camera : object or None
+        For a projective camera, the nearest pinhole camera (RQ decomposition): the head pose.
+    shape, animation : ndarray
+        All 14 shape and 65 animation parameters (zeros for those not estimated).
+    shape_names, animation_names : tuple of str
+    estimated_shape, estimated_animation : tuple of int
+        Indices of the parameters that were estimated.
+    non_estimable_shape, non_estimable_animation : tuple of int
+        Indices of the parameters no feature-point vertex depends on.
+    shape_subsets, animation_subsets : tuple of tuple of int
+        The subsets ``U_k`` used (one subset of everything when subsets are off).
+    landmarks : ndarray (M, 2)
+        The feature points used (pixels).
+    projected_landmarks : ndarray (M, 2)
+        Their fitted model points, projected (pixels).
+    landmark_indices : ndarray (M,)
+        Index of each used feature point in the landmark scheme.
+    e_flip : int
+        Triangles turned by more than 90° from the neutral model.
+    e_flipw : float
+        Summed area of those triangles (model units²).
+    mse_px2 : float
+        The paper's MSE: mean squared 2D distance between feature points and projected model
+        points (pixels²).
+    reprojection_rmse_px : float
+        ``sqrt(mse_px2)``.
+    prior : float
+        ``g(T̂)`` (Eq. 9) at the solution.
+    cost_history : tuple of float
+        Eq. 10 cost after each outer iteration.
+    iterations : int
+    converged : bool
+    time_s : float
+        Wall time of the fit.
+    lambda_t, lambda_c : float
+    warnings : tuple of str
+    v_hat : ndarray (N, 3)
+        Deformed model ``v̂ = v̄ + S·s + A·a`` (model coordinates).
+    triangles : ndarray (T, 3)
+    """
+
+    method: str
+    camera: object
+    pose_camera: object | None
+    shape: np.ndarray
+    animation: np.ndarray
+    shape_names: tuple[str, ...]
+    animation_names: tuple[str, ...]
+    estimated_shape: tuple[int, ...]
+    estimated_animation: tuple[int, ...]
+    non_estimable_shape: tuple[int, ...]
+    non_estimable_animation: tuple[int, ...]
+    shape_subsets: tuple[tuple[int, ...], ...]
+    animation_subsets: tuple[tuple[int, ...], ...]
+    landmarks: np.ndarray
+    projected_landmarks: np.ndarray
+    landmark_indices: np.ndarray
+    e_flip: int
+    e_flipw: float
+    mse_px2: float
+    reprojection_rmse_px: float
+    prior: float
+    cost_history: tuple[float, ...]
+    iterations: int
+    converged: bool
+    time_s: float
+    lambda_t: float
+    lambda_c: float
+    v_hat: np.ndarray = field(repr=False)
+    triangles: np.ndarray = field(repr=False)
+    contour: str = "fixed"
+    warnings: tuple[str, ...] = ()
+
+    # --- derived outputs ----------------------------------------------------------------------
+    def shape_dict(self) -> dict[str, float]:
+        """Shape parameters by unit name."""
+        return {n: float(v) for n, v in zip(self.shape_names, self.shape)}
+
+    def animation_dict(self) -> dict[str, float]:
+        """Animation parameters by unit name."""
+        return {n: float(v) for n, v in zip(self.animation_names, self.animation)}
+
+    def projected_vertices(self) -> np.ndarray:
+        """All model vertices projected to the image (N, 2), pixels."""
+        return self.camera.project(self.v_hat)
+
+    def camera_vertices(self) -> np.ndarray:
+        """The deformed mesh in camera coordinates (N, 3): ``R·v̂ + t`` of the pose camera.
+
+        For a projective camera this uses the nearest pinhole camera (``pose_camera``); for
+        weak perspective, the rotated model scaled to pixels (z up to an unknown offset).
+        """
+        cam = self.pose_camera if self.pose_camera is not None else self.camera
+        rotated = self.v_hat @ cam.R.T
+        if np.size(cam.t) == 3:  # pinhole: model units, camera frame
+            return rotated + cam.t
+        return cam.scale * rotated + np.r_[cam.t, 0.0]  # weak perspective: pixels
+
+    def to_dict(self) -> dict:
+        """The JSON form (plain types only)."""
+        cam = self.camera.to_dict()
+        if self.pose_camera is not None:
+            cam["pose"] = self.pose_camera.to_dict()
+        d = {
+            "method": self.method,
+            "camera": cam,
+            "shape": self.shape_dict(),
+            "animation": self.animation_dict(),
+            "estimable": {
+                "shape": [self.shape_names[i] for i in self.estimated_shape],
+                "animation": [self.animation_names[i] for i in self.estimated_animation],
+                "non_estimable_shape": [self.shape_names[i] for i in self.non_estimable_shape],
+                "non_estimable_animation": [self.animation_names[i] for i in self.non_estimable_animation],
+            },
+            "subsets": {
+                "shape": [[self.shape_names[i] for i in U] for U in self.shape_subsets],
+                "animation": [[self.animation_names[i] for i in U] for U in self.animation_subsets],
+            },
+            "e_flip": int(self.e_flip),
+            "e_flipw": float(self.e_flipw),
+            "mse_px2": float(self.mse_px2),
+            "reprojection_rmse_px": float(self.reprojection_rmse_px),
+            "prior": float(self.prior),
+            "landmark_indices": self.landmark_indices,
+            "landmarks": self.landmarks,
+            "projected_landmarks": self.projected_landmarks,
+            "cost_history": list(self.cost_history),
+            "iterations": int(self.iterations),
+            "converged": bool(self.converged),
+            "time_s": float(self.time_s),
+            "lambda_t": float(self.lambda_t),
+            "lambda_c": float(self.lambda_c),
+            "contour": self.contour,
+            "warnings": list(self.warnings),
+        }
+        return _clean(d)
