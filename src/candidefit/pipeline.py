@@ -1,0 +1,711 @@
+"""Photos and videos end to end: detect faces, fit CANDIDE-3, write JSON, overlays, meshes, tables.
+
+Data flow::
+
+    image ─ detector ─▶ Detection (box, 68 landmarks) ─ fit_landmarks ─▶ FitResult
+          └────────────────────────────────────────────────────────────▶ FaceFit ─▶ ImageFit
+    ImageFit ─ write_outputs ─▶ NAME.json, NAME_overlay.png, NAME_face{k}.obj / .ply
+    video ─ track_video ─▶ per-frame table (CSV, Parquet), overlay video, TrackResult
+
+Every file is written atomically (:func:`candidefit.io_utils.atomic_path`). Problems with the
+user's input are raised as :class:`candidefit.errors.InputError` naming the file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .fitting import FitOptions, fit_landmarks
+from .io_utils import atomic_path, atomic_write_text
+from .landmarks import LandmarkScheme, get_scheme
+from .model import CandideModel, load_model
+from .result import FitResult, _clean
+
+__all__ = [
+    "FaceFit",
+    "ImageFit",
+    "TrackResult",
+    "fit_image",
+    "write_outputs",
+    "overlay_image",
+    "track_video",
+    "frame_row",
+    "table_columns",
+    "write_table",
+    "check_output_dir",
+    "ExponentialSmoother",
+    "SHAPE_SETTLE_FRAMES",
+]
+
+#: Frames whose shape parameters are pooled (median) before the shape is fixed in tracking.
+SHAPE_SETTLE_FRAMES = 10
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True, eq=False)
+class FaceFit:
+    """One fitted face of an image.
+
+    Attributes
+    ----------
+    result : FitResult
+        The estimator's result.
+    landmarks : ndarray, shape (M, 2)
+        All landmarks of the face in ``scheme`` order (pixels), as detected or read.
+    scheme : str
+        Landmark scheme name (``'ibug68'`` for the detector).
+    box : tuple of 4 float
+        Face box ``(x0, y0, x1, y1)``: the detector's, or the landmarks' bounding box.
+    confidence : float or None
+        Detector score (None for given landmarks).
+    timing : dict
+        Seconds per stage: ``detection``, ``landmarks``, ``fit`` (None where a stage did not
+        run separately, e.g. dlib's landmarks are found inside its detection call).
+    source : str
+        ``'detector'`` or ``'landmarks'`` (read from a file or given as an array).
+    """
+
+    result: FitResult
+    landmarks: np.ndarray = field(repr=False)
+    scheme: str
+    box: tuple[float, float, float, float]
+    confidence: float | None
+    timing: dict
+    source: str = "detector"
+
+    def to_dict(self) -> dict[str, Any]:
+        """``FitResult.to_dict()`` plus ``box``, ``confidence``, ``scheme``, ``source``,
+        ``all_landmarks`` (every landmark of the scheme) and ``timing``.
+
+        ``landmarks`` / ``projected_landmarks`` are the feature points the fit used and their
+        fitted positions (the rows ``landmark_indices`` of the scheme).
+        """
+        d = self.result.to_dict()
+        d.update(_clean({
+            "box": list(self.box),
+            "confidence": self.confidence,
+            "scheme": self.scheme,
+            "source": self.source,
+            "all_landmarks": self.landmarks,
+            "timing": self.timing,
+        }))
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class ImageFit:
+    """The faces fitted in one image.
+
+    Attributes
+    ----------
+    source : str or None
+        The image file (None for an array).
+    image : ndarray or None
+        The ``HxWx3`` BGR image (None when only an image size was given).
+    image_size : (int, int)
+        ``(width, height)``.
+    faces : tuple of FaceFit
+        Largest face first.
+    n_detected : int
+        Faces the detector found (more than ``len(faces)`` unless all faces were asked for).
+    timing : dict
+        Seconds: ``read`` (image file), ``detection`` (all faces), ``fit`` (all faces), ``total``.
+    """
+
+    source: str | None
+    image: np.ndarray | None = field(repr=False)
+    image_size: tuple[int, int]
+    faces: tuple[FaceFit, ...]
+    n_detected: int
+    timing: dict
+
+    def to_dict(self) -> dict[str, Any]:
+        """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``."""
+        return _clean({
+            "image": self.source,
+            "image_size": list(self.image_size),
+            "n_detected": self.n_detected,
+            "faces": [f.to_dict() for f in self.faces],
+            "timing": self.timing,
+        })
+
+
+# --------------------------------------------------------------------------- fitting photos
+
+
+def _fit_options(options: FitOptions | None, fit_kwargs: dict) -> FitOptions:
+    try:
+        return replace(options or FitOptions(), **fit_kwargs).validated()
+    except TypeError as exc:  # an unknown keyword
+        raise InputError(f"unknown fit option: {exc}") from None
+
+
+def _load_image(image) -> tuple[np.ndarray, str | None]:
+    from .imaging import read_image
+
+    if isinstance(image, (str, Path)):
+        return read_image(image), str(image)
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))) \
+            or min(img.shape[:2]) < 1:
+        raise InputError(f"an image must be a non-empty HxW or HxWx3 uint8 array, got {img.shape} {img.dtype}")
+    if img.ndim == 2 or img.shape[2] == 4:
+        import cv2
+
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR if img.ndim == 2 else cv2.COLOR_BGRA2BGR)
+    return img, None
+
+
+def _landmarks_box(landmarks: np.ndarray) -> tuple[float, float, float, float]:
+    from .detect import landmarks_box
+
+    return tuple(float(v) for v in landmarks_box(landmarks))
+
+
+def fit_image(
+    image,
+    detector=None,
+    *,
+    landmarks=None,
+    scheme: str | LandmarkScheme = "ibug68",
+    all_faces: bool = False,
+    model: CandideModel | None = None,
+    options: FitOptions | None = None,
+    image_size: tuple[int, int] | None = None,
+    **fit_kwargs,
+) -> ImageFit:
+    """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
+
+    Parameters
+    ----------
+    image : str, Path, ndarray or None
+        Image file, or ``HxWx3`` ``uint8`` BGR array. None only with ``landmarks`` and
+        ``image_size`` (a fit without a picture).
+    detector : LandmarkDetector, optional
+        E.g. :class:`candidefit.detect.DlibDetector`; needed unless ``landmarks`` is given.
+    landmarks : str, Path or array_like (M, 2), optional
+        Landmarks of one face in ``scheme`` order (a ``.pts``/``.csv``/``.json`` file or an
+        array); the detector is not run.
+    scheme : str or LandmarkScheme
+        Scheme of ``landmarks`` (the detector's own scheme is used for detections).
+    all_faces : bool
+        Fit every detected face; default only the largest.
+    model : CandideModel, optional
+    options : FitOptions, optional
+        Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
+    image_size : (int, int), optional
+        ``(width, height)`` when ``image`` is None.
+
+    Returns
+    -------
+    ImageFit
+        ``faces`` is empty when the detector found no face (not an error here; the command
+        line reports it).
+
+    Raises
+    ------
+    InputError
+        Unreadable image, bad landmarks or options, or neither detector nor landmarks.
+    """
+    t0 = time.perf_counter()
+    model = model if model is not None else load_model()
+    opts = _fit_options(options, fit_kwargs)
+    timing = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
+    if image is not None:
+        img, source = _load_image(image)
+        size = (int(img.shape[1]), int(img.shape[0]))
+    else:
+        if image_size is None or landmarks is None:
+            raise InputError("without an image, give landmarks and the image size (--image-size W H)")
+        img, source = None, None
+        size = (int(image_size[0]), int(image_size[1]))
+        if size[0] <= 0 or size[1] <= 0:
+            raise InputError(f"--image-size must be positive, got {size[0]} x {size[1]}")
+    timing["read"] = time.perf_counter() - t0
+
+    found: list[tuple[np.ndarray, str, tuple, float | None, str, dict]] = []
+    if landmarks is not None:
+        t = time.perf_counter()
+        if isinstance(landmarks, (str, Path)):
+            from .landmarks import read_landmarks
+
+            lm = read_landmarks(landmarks)
+        else:
+            lm = np.asarray(landmarks, dtype=float)
+        sch = scheme if isinstance(scheme, LandmarkScheme) else get_scheme(scheme, model)
+        if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] != sch.n_points:
+            where = str(landmarks) if isinstance(landmarks, (str, Path)) else None
+            raise InputError(f"{lm.shape[0] if lm.ndim == 2 else lm.shape} landmarks given, the scheme "
+                             f"{sch.name!r} has {sch.n_points} points", where)
+        timing["landmarks"] = time.perf_counter() - t
+        found.append((lm, sch, _landmarks_box(lm), None, "landmarks",
+                      {"detection": None, "landmarks": timing["landmarks"]}))
+        n_detected = 1
+    else:
+        if detector is None:
+            raise InputError("no detector and no landmarks: give landmarks or install the detector")
+        t = time.perf_counter()
+        dets = list(detector.detect(img))
+        timing["detection"] = time.perf_counter() - t
+        n_detected = len(dets)
+        dets.sort(key=lambda d: -d.area)  # largest first, whatever the backend does
+        chosen = dets if all_faces else dets[:1]
+        det_timing = getattr(detector, "last_timing", None) or {}
+        for d in chosen:
+            found.append((np.asarray(d.landmarks, dtype=float), get_scheme(d.scheme, model), d.box,
+                          d.confidence, "detector",
+                          {"detection": det_timing.get("detection", timing["detection"]),
+                           "landmarks": det_timing.get("landmarks")}))
+    faces = []
+    for lm, sch, box, conf, src, t_stage in found:  # one iteration per face
+        t = time.perf_counter()
+        res = fit_landmarks(lm, scheme=sch, model=model, options=opts, image_size=size)
+        t_fit = time.perf_counter() - t
+        timing["fit"] += t_fit
+        faces.append(FaceFit(res, lm, sch.name, tuple(float(v) for v in box), conf,
+                             {**t_stage, "fit": t_fit}, src))
+    timing["total"] = time.perf_counter() - t0
+    return ImageFit(source, img, size, tuple(faces), n_detected, timing)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def check_output_dir(path: str | Path) -> Path:
+    """Create ``path`` if needed and make sure files can be written into it.
+
+    Raises
+    ------
+    InputError
+        Naming the folder, if it is a file or cannot be created or written into.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError("output folder is a file", path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path / ".candidefit-write-test") as tmp:
+            tmp.write_bytes(b"")
+        (path / ".candidefit-write-test").unlink()
+    except OSError as exc:
+        raise InputError(f"cannot write into output folder: {exc.strerror or exc}", path) from None
+    return path
+
+
+def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.ndarray | None = None,
+                  thickness: int | None = None) -> np.ndarray:
+    """The image with every fitted face drawn: wireframe, landmarks (dots), fitted positions (crosses).
+
+    Parameters
+    ----------
+    fit : ImageFit
+    model : CandideModel, optional
+        Source of the triangles (default: those of the first result).
+    image : ndarray, optional
+        Draw on this image instead of ``fit.image``.
+
+    Returns
+    -------
+    ndarray
+        A new BGR image.
+    """
+    from .imaging import draw_overlay, mesh_edges
+
+    out = fit.image if image is None else image
+    if out is None:
+        raise InputError("no image to draw the overlay on")
+    for face in fit.faces:  # a few faces per image
+        r = face.result
+        edges = mesh_edges(model.triangles if model is not None else r.triangles)
+        out = draw_overlay(out, r.projected_vertices(), edges, r.landmarks, r.projected_landmarks,
+                           thickness=thickness)
+    return out
+
+
+def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
+                  model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
+                  overlay: bool = True) -> dict[str, Any]:
+    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` atomically.
+
+    Parameters
+    ----------
+    fit : ImageFit
+    out_dir : str or Path
+        Created if missing.
+    name : str, optional
+        File stem; default the image file's stem (``'landmarks'`` without an image file).
+    model : CandideModel, optional
+        Triangles for the overlay and meshes (default: the result's).
+    meshes : sequence of str
+        Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`).
+    overlay : bool
+        Write the overlay (skipped when there is no image).
+
+    Returns
+    -------
+    dict
+        The JSON object written (``fit.to_dict()`` plus ``outputs``: the files written).
+    """
+    from .imaging import write_image
+    from .mesh import export_mesh
+
+    out_dir = Path(out_dir)
+    stem = name or (Path(fit.source).stem if fit.source else "landmarks")
+    outputs: dict[str, Any] = {"json": str(out_dir / f"{stem}.json"), "overlay": None, "meshes": []}
+    if overlay and fit.image is not None:
+        path = out_dir / f"{stem}_overlay.png"
+        write_image(path, overlay_image(fit, model))
+        outputs["overlay"] = str(path)
+    for k, face in enumerate(fit.faces):
+        r = face.result
+        tri = model.triangles if model is not None else r.triangles
+        for ext in meshes:
+            path = out_dir / f"{stem}_face{k}.{ext}"
+            export_mesh(r.camera_vertices(), tri, path)
+            outputs["meshes"].append(str(path))
+    d = fit.to_dict()
+    d["outputs"] = outputs
+    try:
+        atomic_write_text(out_dir / f"{stem}.json", json.dumps(d, indent=2, allow_nan=False) + "\n")
+    except OSError as exc:
+        raise InputError(f"cannot write JSON: {exc.strerror or exc}", out_dir / f"{stem}.json") from None
+    return d
+
+
+# --------------------------------------------------------------------------- video tracking
+
+
+class ExponentialSmoother:
+    """Causal exponential smoothing of a parameter vector, ``y_t = α·x_t + (1 − α)·y_{t−1}``.
+
+    Parameters
+    ----------
+    alpha : float
+        In (0, 1]; 1 is no smoothing. ``reset()`` after a frame without a face.
+    """
+
+    def __init__(self, alpha: float):
+        if not (0.0 < alpha <= 1.0):
+            raise InputError(f"--smooth must be in (0, 1], got {alpha}")
+        self.alpha = float(alpha)
+        self.state: np.ndarray | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        self.state = x.copy() if self.state is None else self.alpha * x + (1.0 - self.alpha) * self.state
+        return self.state.copy()
+
+    def reset(self) -> None:
+        self.state = None
+
+
+def _model_with_shape(model: CandideModel, shape: np.ndarray) -> CandideModel:
+    """A model whose neutral mesh is ``v̄ + S·s`` and whose shape units are zero: fitting it
+    estimates no shape parameter (no feature point depends on one), i.e. the shape is fixed."""
+    v = model.vertices + (model.S @ shape).reshape(-1, 3)
+    return replace(model, vertices=v, shape_units=np.zeros_like(model.shape_units))
+
+
+def table_columns(model: CandideModel) -> list[str]:
+    """Column names of the per-frame table, in order."""
+    return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
+             "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
+             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed"]
+            + [f"shape:{n}" for n in model.shape_unit_names]
+            + [f"animation:{n}" for n in model.animation_unit_names])
+
+
+def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
+              shape: np.ndarray | None = None, animation: np.ndarray | None = None,
+              shape_fixed: bool = False, e_flip_value: int | None = None) -> dict[str, Any]:
+    """One row of the per-frame table (NaN where no face was found).
+
+    ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions).
+    """
+    row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
+    row.update(frame=int(frame), time_s=float(time_s), face_found=face is not None, shape_fixed=bool(shape_fixed))
+    if face is None:
+        row["e_flip"] = None
+        return row
+    r = face.result
+    cam = r.pose_camera if r.pose_camera is not None else r.camera
+    pose = cam.pose_dict()
+    t = list(np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()) + [np.nan]
+    row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
+               confidence=np.nan if face.confidence is None else face.confidence,
+               yaw_deg=pose.get("yaw"), pitch_deg=pose.get("pitch"), roll_deg=pose.get("roll"),
+               tx=t[0], ty=t[1], tz=t[2],
+               scale_or_focal=pose.get("scale", pose.get("focal_length")),
+               e_flip=int(r.e_flip if e_flip_value is None else e_flip_value), e_flipw=r.e_flipw,
+               reprojection_rmse_px=r.reprojection_rmse_px)
+    s = r.shape if shape is None else shape
+    a = r.animation if animation is None else animation
+    row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s)})
+    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a)})
+    return row
+
+
+def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
+    """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    path = Path(path)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in row.items()})
+    try:
+        atomic_write_text(path, buf.getvalue())
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", path) from None
+    written = [path]
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return written
+    data = {c: [r.get(c) for r in rows] for c in columns}
+    pq_path = path.with_suffix(".parquet")
+    with atomic_path(pq_path) as tmp:
+        pq.write_table(pa.Table.from_pydict(data), tmp)
+    written.append(pq_path)
+    return written
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """What :func:`track_video` did.
+
+    Attributes
+    ----------
+    rows : list of dict
+        The per-frame table (:func:`frame_row`), one row per decoded frame.
+    columns : list of str
+    shape : ndarray or None
+        The shared shape parameters once settled (None if fewer than ``settle_frames`` frames
+        had a face).
+    files : dict
+        ``table`` (list of paths), ``video`` (path or None), ``json`` (path or None).
+    warnings : list of str
+        E.g. a truncated video.
+    """
+
+    rows: list
+    columns: list
+    shape: np.ndarray | None
+    files: dict
+    warnings: list
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.rows)
+
+    @property
+    def n_found(self) -> int:
+        return sum(1 for r in self.rows if r["face_found"])
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary: counts, shared shape, files, warnings."""
+        return _clean({"frames": self.n_frames, "frames_with_face": self.n_found,
+                       "shape": None if self.shape is None else self.shape,
+                       "files": self.files, "warnings": self.warnings})
+
+
+def track_video(
+    video: str | Path,
+    detector,
+    out_dir: str | Path,
+    *,
+    model: CandideModel | None = None,
+    options: FitOptions | None = None,
+    settle_frames: int = SHAPE_SETTLE_FRAMES,
+    share_shape: bool = True,
+    smooth: float | None = None,
+    write_video: bool = True,
+    progress: bool = False,
+    max_frames: int | None = None,
+    on_frame: Callable[[int, FaceFit | None], None] | None = None,
+    **fit_kwargs,
+) -> TrackResult:
+    """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
+
+    Each frame: the largest detected face is fitted. Once ``settle_frames`` frames have a face,
+    the shape parameters are fixed to the median of their shapes and later frames are fitted
+    with that shape (the first frames keep their own shapes; ``shape_fixed`` marks the rows).
+    ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
+    the table and the overlay (``e_flip`` and the error are those of the unsmoothed fit).
+    Frames without a face get a row with ``face_found`` false, and the plain frame in the video.
+
+    Parameters
+    ----------
+    video : str or Path
+    detector : LandmarkDetector
+    out_dir : str or Path
+    model, options, **fit_kwargs
+        As for :func:`fit_image`.
+    settle_frames : int
+        Frames pooled before the shape is fixed.
+    share_shape : bool
+        Fix the shape after ``settle_frames`` (else every frame estimates its own).
+    smooth : float, optional
+        Exponential smoothing factor in (0, 1] for the action parameters.
+    write_video : bool
+    progress : bool
+        Show a progress bar with frames per second on stderr (rich).
+    max_frames : int, optional
+        Stop after this many frames.
+
+    Returns
+    -------
+    TrackResult
+
+    Raises
+    ------
+    InputError
+        Missing, corrupt or empty video (before anything is written), bad options, an output
+        folder that cannot be written.
+
+    Notes
+    -----
+    Warm start (fitting from the previous frame's camera and parameters) needs an initial
+    guess argument of :func:`candidefit.fitting.fit_landmarks`, which it does not have yet;
+    every frame is fitted from scratch.
+    """
+    from .imaging import VideoOverlayWriter, iter_video_frames
+
+    model = model if model is not None else load_model()
+    opts = _fit_options(options, fit_kwargs)
+    if settle_frames < 1:
+        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
+    smoother = ExponentialSmoother(smooth) if smooth is not None else None
+    video = Path(video)
+    with warnings.catch_warnings(record=True) as wlist:
+        warnings.simplefilter("always")
+        frames = iter_video_frames(video)  # raises on a missing/corrupt video
+        import cv2
+
+        cap = cv2.VideoCapture(str(video))
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+        cap.release()
+        fps = fps if fps and math.isfinite(fps) and fps > 0 else 25.0
+        out_dir = check_output_dir(out_dir)
+        stem = video.stem
+        columns = table_columns(model)
+        rows: list[dict] = []
+        shapes: list[np.ndarray] = []
+        fixed_shape: np.ndarray | None = None
+        fixed_model: CandideModel | None = None
+        files: dict[str, Any] = {"table": [], "video": None}
+        writer = VideoOverlayWriter(out_dir / f"{stem}_overlay.mp4", fps) if write_video else None
+        bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
+        try:
+            if writer is not None:
+                writer.__enter__()
+            for index, t_s, frame in frames:
+                if max_frames is not None and index >= max_frames:
+                    break
+                fit_model = fixed_model if fixed_model is not None else model
+                fit = fit_image(frame, detector, model=fit_model, options=opts)
+                face = fit.faces[0] if fit.faces else None
+                shape = animation = None
+                eflip = None
+                if face is not None:
+                    r = face.result
+                    if fixed_model is not None:
+                        shape = fixed_shape
+                        from .prior import e_flip
+
+                        eflip = e_flip(r.v_hat, model.vertices, model.triangles)
+                    else:
+                        shapes.append(r.shape.copy())
+                    animation = smoother(r.animation) if smoother is not None else None
+                elif smoother is not None:
+                    smoother.reset()
+                rows.append(frame_row(model, index, t_s, face, shape, animation,
+                                      shape_fixed=fixed_model is not None, e_flip_value=eflip))
+                if writer is not None:
+                    writer.write(_frame_overlay(frame, face, model, animation))
+                if on_frame is not None:
+                    on_frame(index, face)
+                if share_shape and fixed_model is None and len(shapes) >= settle_frames:
+                    fixed_shape = np.median(np.array(shapes), axis=0)
+                    fixed_model = _model_with_shape(model, fixed_shape)
+                if bar is not None:
+                    bar.advance()
+        except BaseException as exc:
+            if writer is not None:
+                writer.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        finally:
+            frames.close()
+            if bar is not None:
+                bar.stop()
+        if writer is not None:
+            writer.__exit__(None, None, None)
+            files["video"] = str(writer.path)
+        files["table"] = [str(p) for p in write_table(rows, columns, out_dir / f"{stem}_track.csv")]
+    caught = [str(w.message) for w in wlist]
+    return TrackResult(rows, columns, fixed_shape, files, caught)
+
+
+def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
+    """A video frame with the face's wireframe (with the smoothed actions, if given)."""
+    from .imaging import draw_overlay, mesh_edges
+
+    if face is None:
+        return frame
+    r = face.result
+    v = r.v_hat  # already holds a fixed shape (fitted on the model with the shape baked in)
+    if animation is not None:
+        v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
+    pts = r.camera.project(v)
+    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.landmarks, r.projected_landmarks)
+
+
+class _RichBar:
+    def __init__(self, total: int | None):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        class _Fps(TextColumn):
+            def render(self, task):  # noqa: D401 - rich API
+                from rich.text import Text
+
+                speed = task.finished_speed or task.speed
+                return Text(f"{speed:.2f} frames/s" if speed else "-- frames/s")
+
+        self._p = Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), _Fps(""),
+                           TimeElapsedColumn(), console=Console(stderr=True), transient=False)
+        self._p.start()
+        self._task = self._p.add_task("track", total=total)
+
+    def advance(self) -> None:
+        self._p.advance(self._task)
+
+    def stop(self) -> None:
+        self._p.stop()
+
+
+def _progress(show: bool, total: int | None):
+    return _RichBar(total) if show else None
+
