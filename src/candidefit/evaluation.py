@@ -1,0 +1,613 @@
+"""The evaluation of issue #4: every variant of the paper on synthetic and real faces.
+
+For each face every *fit configuration* (variant, λ_t, λ_c, noise level) is run once with
+:func:`candidefit.fitting.fit_landmarks`; one :class:`FitRecord` per (face, configuration)
+holds the metrics. A fit that raises is recorded as failed (``ok=False``, with the error),
+never dropped. :func:`summarise` turns the records into the JSON object of
+``candidefit evaluate --json``.
+
+Metrics
+-------
+``mse_px2``
+    The paper's MSE: mean squared 2D distance (pixels²) between the feature points and their
+    fitted, projected model points.
+``noise_floor``
+    (synthetic) the same for the true model and camera, i.e. what fitting with the true
+    parameters gives (about ``2σ²``).
+``e_flip``, ``e_flipw``
+    Folded triangles of the fitted mesh and their summed area (:mod:`candidefit.prior`).
+``vertex_mse``
+    (synthetic) mean squared 3D distance over the used vertices (104 for CANDIDE-3) between the
+    estimated ``v̂`` and the true deformed shape, in model units², after aligning the estimate
+    to the truth with the least-squares similarity transform (Umeyama 1991,
+    :func:`similarity_align`): the projective and weak-perspective cameras absorb a global
+    scale, rotation and translation of the shape, so these are not the shape's error.
+``shape_param_rmse``, ``animation_param_rmse``
+    (synthetic) RMS over all units of ``(p̂_j − p_j)·d_j``, the parameter error expressed as the
+    largest vertex displacement it causes (model units); units not estimated count with
+    ``p̂_j = 0``.
+
+Faces run in parallel over processes (``jobs``); face ``i``'s random stream is the ``i``-th
+child of ``SeedSequence(seed)`` and BLAS runs single-threaded in every worker (and in the
+calling process), so the results (all but the times) are identical for any ``jobs``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .errors import InputError
+from .fitting import METHODS, fit_landmarks, get_method, prepare, FitOptions
+from .landmarks import LandmarkScheme, get_scheme
+from .model import CandideModel, load_model
+from .subsets import LAMBDA_C_DEFAULT
+from .synthetic import SyntheticConfig, face_seeds, generate_face, max_displacement, noise_floor
+
+__all__ = [
+    "VARIANTS",
+    "LAMBDA_T_SWEEP",
+    "LAMBDA_C_SWEEP",
+    "NOISE_SWEEP",
+    "FitConfig",
+    "FitRecord",
+    "EvaluationConfig",
+    "EvaluationResult",
+    "RealFace",
+    "similarity_align",
+    "real_faces",
+    "fit_configs",
+    "evaluate_face",
+    "run_evaluation",
+    "summarise",
+    "estimable_counts",
+    "default_images_dir",
+]
+
+#: The paper's variants, in the issue's order.
+VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
+LAMBDA_T_SWEEP = (0.1, 1.0, 10.0, 100.0)
+LAMBDA_C_SWEEP = (0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
+NOISE_SWEEP = (0.0, 0.5, 1.0, 2.0, 4.0)
+LAMBDA_T_SWEEP_VARIANTS = ("DLT-S-lambda",)
+LAMBDA_C_SWEEP_VARIANTS = ("DLT-S", "DLT-S-lambda")
+NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
+#: Variants drawn per face (the paper's Fig. 5).
+PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
+DATA_KINDS = ("synthetic", "real")
+
+
+def default_images_dir() -> Path:
+    """``../shared/images`` relative to the repository root."""
+    return Path(__file__).resolve().parents[2].parent / "shared" / "images"
+
+
+# ------------------------------------------------------------------------------------------
+# Configuration
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FitConfig:
+    """One fit per face: the variant and its settings (``lambda_t`` is None without a prior;
+    ``noise_px`` is None on real data)."""
+
+    variant: str
+    lambda_t: float | None
+    lambda_c: float
+    noise_px: float | None
+
+    @classmethod
+    def make(cls, variant: str, lambda_t: float, lambda_c: float, noise_px: float | None) -> "FitConfig":
+        m = get_method(variant)
+        return cls(m.name, float(lambda_t) if m.prior else None, float(lambda_c),
+                   None if noise_px is None else float(noise_px))
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """The experiment (defaults: the issue's default synthetic protocol).
+
+    Attributes
+    ----------
+    data : {'synthetic', 'real'}
+    trials : int
+        Number of synthetic faces (ignored for real data).
+    seed : int
+    noise_px : float
+        Pixel noise σ of the synthetic feature points (main table).
+    landmarks : {'ibug68', 'all'}
+        The landmark scheme (real data: ibug68 only, the ``.pts`` files' 68 points).
+    lambda_t, lambda_c : float
+        Prior weight and correlation threshold of the main table.
+    variants : tuple of str
+    jobs : int
+        Worker processes (1: in this process).
+    images : Path, optional
+        Folder of the real images (default :func:`default_images_dir`).
+    synthetic : SyntheticConfig
+        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``).
+    sweeps : bool
+        Run the λ_t, λ_c and noise sweeps.
+    lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
+    """
+
+    data: str = "synthetic"
+    trials: int = 200
+    seed: int = 0
+    noise_px: float = 1.0
+    landmarks: str = "ibug68"
+    lambda_t: float = 10.0
+    lambda_c: float = LAMBDA_C_DEFAULT
+    variants: tuple[str, ...] = VARIANTS
+    jobs: int = 1
+    images: Path | None = None
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+    sweeps: bool = True
+    lambda_t_sweep: tuple[float, ...] = LAMBDA_T_SWEEP
+    lambda_c_sweep: tuple[float, ...] = LAMBDA_C_SWEEP
+    noise_sweep: tuple[float, ...] = NOISE_SWEEP
+
+    def validated(self) -> "EvaluationConfig":
+        """Refuse nonsensical options with one :class:`InputError` line naming the option."""
+        if self.data not in DATA_KINDS:
+            raise InputError(f"--data must be synthetic or real, got {self.data!r}")
+        if not (isinstance(self.trials, (int, np.integer)) and self.trials >= 1):
+            raise InputError(f"--trials must be a whole number >= 1, got {self.trials!r}")
+        if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
+            raise InputError(f"--noise must be a finite number of pixels >= 0, got {self.noise_px}")
+        if self.landmarks not in ("ibug68", "all"):
+            raise InputError(f"--landmarks must be ibug68 or all, got {self.landmarks!r}")
+        if self.data == "real" and self.landmarks != "ibug68":
+            raise InputError("--landmarks all needs --data synthetic (the .pts annotations have 68 points)")
+        for name, v in (("--lambda", self.lambda_t),) + tuple(("--lambda (sweep)", x) for x in self.lambda_t_sweep):
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v}")
+        for name, v in (("--lambda-c", self.lambda_c),) + tuple(("--lambda-c (sweep)", x) for x in self.lambda_c_sweep):
+            if not (math.isfinite(v) and 0.0 < v < 1.0):
+                raise InputError(f"{name} must be strictly between 0 and 1, got {v}")
+        for v in self.noise_sweep:
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"noise sweep levels must be >= 0 pixels, got {v}")
+        if not (isinstance(self.jobs, (int, np.integer)) and self.jobs >= 1):
+            raise InputError(f"--jobs must be a whole number >= 1, got {self.jobs!r}")
+        if not self.variants:
+            raise InputError("--variants: give at least one variant")
+        names = []
+        for v in self.variants:
+            try:
+                names.append(get_method(v).name)
+            except InputError:
+                raise InputError(f"--variants: unknown variant {v!r}; choose from {', '.join(VARIANTS)}") from None
+        images = self.images
+        if self.data == "real":
+            images = Path(images) if images is not None else default_images_dir()
+            if not images.is_dir():
+                raise InputError("--images: not a directory", images)
+        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
+        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
+                       noise_px=float(self.noise_px))
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
+        d["images"] = None if self.images is None else str(self.images)
+        d["variants"] = list(self.variants)
+        for k in ("lambda_t_sweep", "lambda_c_sweep", "noise_sweep"):
+            d[k] = list(d[k])
+        d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
+        return d
+
+
+def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
+    """Every distinct fit run per face: the main table, then the sweeps (duplicates removed)."""
+    synthetic = config.data == "synthetic"
+    noise = config.noise_px if synthetic else None
+    out = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
+    if config.sweeps:
+        out += [FitConfig.make(v, lt, config.lambda_c, noise)
+                for v in LAMBDA_T_SWEEP_VARIANTS for lt in config.lambda_t_sweep]
+        out += [FitConfig.make(v, config.lambda_t, lc, noise)
+                for v in LAMBDA_C_SWEEP_VARIANTS for lc in config.lambda_c_sweep]
+        if synthetic:
+            out += [FitConfig.make(v, config.lambda_t, config.lambda_c, s)
+                    for v in NOISE_SWEEP_VARIANTS for s in config.noise_sweep]
+    return list(dict.fromkeys(out))
+
+
+# ------------------------------------------------------------------------------------------
+# Faces and records
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class RealFace:
+    """A real photograph's feature points: ``landmarks`` (n_points, 2) in scheme order."""
+
+    name: str
+    landmarks: np.ndarray
+    image_size: tuple[int, int] | None
+    group: str = "annotated"
+    path: str | None = None
+
+
+@dataclass(frozen=True)
+class FitRecord:
+    """The metrics of one fit of one face (None where not applicable or the fit failed)."""
+
+    face: int
+    face_name: str
+    group: str
+    variant: str
+    lambda_t: float | None
+    lambda_c: float
+    noise_px: float | None
+    ok: bool
+    error: str | None = None
+    mse_px2: float | None = None
+    noise_floor: float | None = None
+    e_flip: int | None = None
+    e_flipw: float | None = None
+    estimated_animation_units: int | None = None
+    estimated_shape_units: int | None = None
+    shape_subsets: int | None = None
+    animation_subsets: int | None = None
+    time_ms: float | None = None
+    iterations: int | None = None
+    converged: bool | None = None
+    vertex_mse: float | None = None
+    shape_param_rmse: float | None = None
+    animation_param_rmse: float | None = None
+
+    @property
+    def config(self) -> FitConfig:
+        return FitConfig(self.variant, self.lambda_t, self.lambda_c, self.noise_px)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def similarity_align(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``X`` mapped onto ``Y`` by the least-squares similarity ``s·R·x + t`` (Umeyama 1991,
+    Eqs. 40-42), rotations only (no reflection).
+
+    Parameters
+    ----------
+    X, Y : ndarray (n, 3)
+        Corresponding points.
+
+    Returns
+    -------
+    ndarray (n, 3)
+        ``s·X·Rᵀ + t``.
+    """
+    mx, my = X.mean(axis=0), Y.mean(axis=0)
+    Xc, Yc = X - mx, Y - my
+    U, D, Vt = np.linalg.svd(Yc.T @ Xc / len(X))
+    S = np.ones(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[-1] = -1.0
+    R = (U * S) @ Vt
+    var_x = np.mean(np.sum(Xc * Xc, axis=1))
+    s = float(np.sum(D * S) / var_x) if var_x > 0 else 1.0
+    return s * Xc @ R.T + my
+
+
+def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
+                        d_s=None, d_a=None, elapsed=None) -> FitRecord:
+    extra = {}
+    if face is not None:
+        used = model.used_vertices
+        aligned = similarity_align(res.v_hat[used], face.v_true[used])
+        extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
+        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
+        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
+        extra["noise_floor"] = noise_floor(face, scheme, landmarks)
+    return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
+                     e_flipw=float(res.e_flipw), estimated_animation_units=len(res.estimated_animation),
+                     estimated_shape_units=len(res.estimated_shape),
+                     shape_subsets=len(res.shape_subsets), animation_subsets=len(res.animation_subsets),
+                     time_ms=1000.0 * elapsed, iterations=int(res.iterations),
+                     converged=bool(res.converged), **extra)
+
+
+def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
+                  index: int, fit: Callable = fit_landmarks) -> list[FitRecord]:
+    """Run every configuration on one face (a :class:`~candidefit.synthetic.SyntheticFace` or a
+    :class:`RealFace`); a fit that raises becomes a failed record with its error message."""
+    synthetic = not isinstance(face, RealFace)
+    name = f"synthetic-{index:04d}" if synthetic else face.name
+    group = "synthetic" if synthetic else face.group
+    d_s = max_displacement(model.S, model.n_vertices) if synthetic else None
+    d_a = max_displacement(model.A, model.n_vertices) if synthetic else None
+    out = []
+    for c in configs:
+        base = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
+                    lambda_c=c.lambda_c, noise_px=c.noise_px)
+        landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
+        kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
+        t0 = time.perf_counter()
+        try:
+            res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,
+                      lambda_c=c.lambda_c, **kw)
+            elapsed = time.perf_counter() - t0
+            rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
+                                      d_s, d_a, elapsed)
+        except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
+            msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
+            rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
+        out.append(rec)
+    return out
+
+
+def real_faces(images: Path, scheme: LandmarkScheme) -> list[RealFace]:
+    """Every image in ``images`` with a ``.pts`` file beside it, sorted by name.
+
+    Raises
+    ------
+    InputError
+        A malformed ``.pts`` (from :func:`candidefit.landmarks.read_landmarks`) or no annotated
+        image at all.
+    """
+    from .landmarks import read_landmarks
+
+    exts = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
+    faces = []
+    for img in sorted(Path(images).iterdir()):
+        if img.suffix.lower() not in exts:
+            continue
+        pts = img.with_suffix(".pts")
+        if not pts.is_file():
+            continue
+        lm = read_landmarks(pts, n_points=scheme.n_points)
+        faces.append(RealFace(img.stem, lm, _image_size(img), "annotated", str(img)))
+    if not faces:
+        raise InputError("--images: no image with a .pts annotation beside it", images)
+    return faces
+
+
+def _image_size(path: Path) -> tuple[int, int] | None:
+    try:
+        from .imaging import read_image
+
+        im = read_image(path)
+        return int(im.shape[1]), int(im.shape[0])
+    except Exception:  # noqa: BLE001 - the size only sets the pinhole principal point
+        return None
+
+
+# ------------------------------------------------------------------------------------------
+# Running
+# ------------------------------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(model: CandideModel) -> None:
+    from threadpoolctl import threadpool_limits
+
+    _WORKER["limits"] = threadpool_limits(1)
+    _WORKER["model"] = model
+
+
+def _run_task(task):
+    kind, index, payload, scheme, syn_config, configs = task
+    model = _WORKER["model"]
+    face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
+    return index, evaluate_face(face, configs, model, scheme, index)
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluationResult:
+    """Records of a run (ordered by face, then configuration) and their summary."""
+
+    config: EvaluationConfig
+    records: tuple[FitRecord, ...]
+    summary: dict
+    wall_time_s: float
+
+
+def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> EvaluationResult:
+    """Run the experiment.
+
+    Parameters
+    ----------
+    config : EvaluationConfig
+    model : CandideModel, optional
+        Default :func:`candidefit.model.load_model`.
+    progress : callable(done, total), optional
+        Called after each face.
+
+    Returns
+    -------
+    EvaluationResult
+    """
+    from threadpoolctl import threadpool_limits
+
+    t0 = time.perf_counter()
+    config = config.validated()
+    model = model if model is not None else load_model()
+    scheme = get_scheme(config.landmarks, model)
+    configs = fit_configs(config)
+    if config.data == "synthetic":
+        tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
+                 for i, ss in enumerate(face_seeds(config.seed, config.trials))]
+    else:
+        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(real_faces(config.images, scheme))]
+    results: dict[int, list[FitRecord]] = {}
+    total = len(tasks)
+    if config.jobs == 1 or total <= 1:
+        with threadpool_limits(1):
+            _WORKER["model"] = model
+            try:
+                for task in tasks:
+                    i, recs = _run_task(task)
+                    results[i] = recs
+                    if progress:
+                        progress(len(results), total)
+            finally:
+                _WORKER.pop("model", None)
+    else:
+        with ProcessPoolExecutor(max_workers=min(config.jobs, total), initializer=_init_worker,
+                                 initargs=(model,)) as ex:
+            futures = [ex.submit(_run_task, t) for t in tasks]
+            for fut in as_completed(futures):
+                i, recs = fut.result()
+                results[i] = recs
+                if progress:
+                    progress(len(results), total)
+    records = tuple(r for i in sorted(results) for r in results[i])
+    summary = summarise(records, config, model)
+    wall = time.perf_counter() - t0
+    summary["wall_time_s"] = wall
+    return EvaluationResult(config, records, summary, wall)
+
+
+# ------------------------------------------------------------------------------------------
+# Summaries
+# ------------------------------------------------------------------------------------------
+
+def _mean(x):
+    return float(np.mean(x)) if len(x) else None
+
+
+def _median(x):
+    return float(np.median(x)) if len(x) else None
+
+
+def _max(x):
+    return float(np.max(x)) if len(x) else None
+
+
+def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
+    ok = [r for r in recs if r.ok]
+    mse = [r.mse_px2 for r in ok]
+    flips = np.array([r.e_flip for r in ok], dtype=float)
+    flipw = [r.e_flipw for r in ok]
+    d = {
+        "faces": len(recs),
+        "failed": len(recs) - len(ok),
+        "errors": sorted({r.error for r in recs if not r.ok}),
+        "mse_px2": _mean(mse),
+        "mse_px2_median": _median(mse),
+        "e_flip_mean": _mean(flips),
+        "e_flip_max": None if not ok else int(flips.max()),
+        "e_flip_trial_fraction": _mean(flips > 0),
+        "e_flipw_mean": _mean(flipw),
+        "e_flipw_max": _max(flipw),
+        "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
+        "estimated_animation_units": ok[0].estimated_animation_units if ok else None,
+        "estimated_shape_units": ok[0].estimated_shape_units if ok else None,
+        "shape_subsets": ok[0].shape_subsets if ok else None,
+        "animation_subsets": ok[0].animation_subsets if ok else None,
+        "time_ms_median": _median([r.time_ms for r in ok]),
+        "converged_fraction": _mean([bool(r.converged) for r in ok]),
+    }
+    if synthetic:
+        floor = [r.noise_floor for r in ok]
+        d["noise_floor"] = _mean(floor)
+        d["mse_to_noise_floor"] = (d["mse_px2"] / d["noise_floor"]) if ok and d["noise_floor"] else None
+        d["vertex_mse"] = _mean([r.vertex_mse for r in ok])
+        d["vertex_mse_median"] = _median([r.vertex_mse for r in ok])
+        d["shape_param_rmse"] = _mean([r.shape_param_rmse for r in ok])
+        d["animation_param_rmse"] = _mean([r.animation_param_rmse for r in ok])
+    return d
+
+
+def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
+                     lambda_c: float = LAMBDA_C_DEFAULT) -> dict:
+    """Estimable action/shape units and the number of subsets per landmark scheme."""
+    out = {}
+    for name in schemes:
+        setup = prepare(model, get_scheme(name, model), FitOptions(method="DLT-S-lambda", lambda_c=lambda_c))
+        out[name] = {"pairs": int(setup.vertex_indices.size),
+                     "animation_units": len(setup.animation_split.estimable),
+                     "shape_units": len(setup.shape_split.estimable),
+                     "animation_subsets": len(setup.animation_split.subsets),
+                     "shape_subsets": len(setup.shape_split.subsets)}
+    return out
+
+
+def _select(records, **kw):
+    return [r for r in records if all(getattr(r, k) == v for k, v in kw.items())]
+
+
+def _pct_lower(a, b):
+    """How much lower ``b`` is than ``a``, in percent of ``a``."""
+    if a is None or b is None or a == 0:
+        return None
+    return 100.0 * (a - b) / a
+
+
+def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
+    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md)."""
+    synthetic = config.data == "synthetic"
+    noise = config.noise_px if synthetic else None
+    main = {}
+    for v in config.variants:
+        c = FitConfig.make(v, config.lambda_t, config.lambda_c, noise)
+        main[v] = _stats([r for r in records if r.config == c], synthetic)
+    faces = sorted({r.face for r in records})
+    out = {
+        "data": config.data,
+        "trials": len(faces),
+        "seed": config.seed,
+        "landmarks": config.landmarks,
+        "noise_px": noise,
+        "lambda_t": config.lambda_t,
+        "lambda_c": config.lambda_c,
+        "jobs": config.jobs,
+        "config": config.to_dict(),
+        "faces": [r.face_name for r in _select(records, variant=records[0].variant)] if records else [],
+        "variants": main,
+        "failed": int(sum(not r.ok for r in records)),
+        "fits": len(records),
+        "estimable": estimable_counts(model, lambda_c=config.lambda_c),
+    }
+    sweeps: dict = {}
+    if config.sweeps:
+        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **_stats([r for r in records if r.config == FitConfig.make(
+            v, lt, config.lambda_c, noise)], synthetic)) for lt in config.lambda_t_sweep]
+            for v in LAMBDA_T_SWEEP_VARIANTS}
+        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **_stats([r for r in records if r.config == FitConfig.make(
+            v, config.lambda_t, lc, noise)], synthetic)) for lc in config.lambda_c_sweep]
+            for v in LAMBDA_C_SWEEP_VARIANTS}
+        if synthetic:
+            sweeps["noise"] = {v: [dict(noise_px=s, **_stats([r for r in records if r.config == FitConfig.make(
+                v, config.lambda_t, config.lambda_c, s)], synthetic)) for s in config.noise_sweep]
+                for v in NOISE_SWEEP_VARIANTS}
+    out["sweeps"] = sweeps
+    out["comparison"] = _comparison(records, config, main, noise)
+    return out
+
+
+def _per_face(records, config, variant, noise):
+    c = FitConfig.make(variant, config.lambda_t, config.lambda_c, noise)
+    return {r.face: r for r in records if r.config == c}
+
+
+def _comparison(records, config, main, noise) -> dict:
+    """The paper's headline comparison DLT-S-λ vs A6-WP (and the issue's targets)."""
+    out: dict = {}
+    if "DLT-S-lambda" in main and "A6-WP" in main:
+        ours, base = main["DLT-S-lambda"], main["A6-WP"]
+        a = _per_face(records, config, "A6-WP", noise)
+        b = _per_face(records, config, "DLT-S-lambda", noise)
+        both = [i for i in a if i in b and a[i].ok and b[i].ok]
+        out["dlt_s_lambda_vs_a6_wp"] = {
+            "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),
+            "e_flip_reduction_pct": _pct_lower(base["e_flip_mean"], ours["e_flip_mean"]),
+            "mse_lower_on_faces": int(sum(b[i].mse_px2 < a[i].mse_px2 for i in both)),
+            "e_flip_lower_or_equal_on_faces": int(sum(b[i].e_flip <= a[i].e_flip for i in both)),
+            "faces_compared": len(both),
+            "paper": {"mse": [98.95, 9.42], "e_flip": [19.68, 1.05]},
+        }
+    if config.data == "synthetic":
+        vm = {v: s.get("vertex_mse") for v, s in main.items() if s.get("vertex_mse") is not None}
+        out["lowest_vertex_mse"] = min(vm, key=vm.get) if vm else None
+    return out
