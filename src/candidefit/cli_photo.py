@@ -1,0 +1,311 @@
+"""Command functions for photos and videos: ``fit``, ``track`` and ``demo``.
+
+They are plain Typer command functions; :mod:`candidefit.cli` registers them
+(``app.command()(fit)`` ...). Every problem with one input (an unreadable or non-image file,
+an image without a face, a corrupt video, a file that cannot be written) is printed as one
+line ``candidefit: error: FILE: message`` on stderr and the other inputs are still processed.
+
+Exit status: 0 when every input was processed, 1 when some failed, 2 when nothing could be
+done (every input failed, a bad option, or an output folder that cannot be written).
+
+``--json`` prints exactly one JSON object on stdout: for one input the per-image object
+(``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``, ``outputs``; plus ``error``
+if it failed), for several inputs ``{"images": [per-image object, ...]}``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional, Tuple
+
+import typer
+
+from .errors import CandidefitError, InputError
+
+__all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
+
+#: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
+DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
+
+ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: see 'candidefit info').")
+JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
+MethodOpt = typer.Option("DLT-S-lambda", "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")
+LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
+LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
+CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
+FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
+ContourOpt = typer.Option("fixed", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
+UpsampleOpt = typer.Option(None, "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).")
+CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
+
+
+def _error(message) -> None:
+    typer.echo(f"candidefit: error: {message}", err=True)
+
+
+def _print_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour) -> dict:
+    kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
+    if lambda_t is not None:
+        kw["lambda_t"] = lambda_t
+    if lambda_c is not None:
+        kw["lambda_c"] = lambda_c
+    return kw
+
+
+def _options(kw: dict):
+    from dataclasses import replace
+
+    from .fitting import FitOptions
+
+    return replace(FitOptions(), **kw).validated()
+
+
+def _exit_status(n_ok: int, n_failed: int) -> int:
+    if n_failed == 0:
+        return 0
+    return 1 if n_ok else 2
+
+
+def pose_of(result) -> dict:
+    """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult: its pose camera's, else its camera's."""
+    cam = result.pose_camera if result.pose_camera is not None else result.camera
+    d = cam.pose_dict()
+    return {k: d.get(k) for k in ("yaw", "pitch", "roll")}
+
+
+def _face_line(k: int, face) -> str:
+    r = face.result
+    p = pose_of(r)
+    ypr = "/".join("nan" if p[k_] is None else f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll"))
+    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  yaw/pitch/roll {ypr} deg  "
+            f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
+
+
+def fit(
+    images: Optional[List[Path]] = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE arguments; nothing is written in the --image/--image-size form without -o)."),
+    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face (default: the largest)."),
+    landmarks: Optional[Path] = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) instead of detection."),
+    image: Optional[Path] = typer.Option(None, "--image", help="The photo the --landmarks belong to (for its size and the overlay)."),
+    image_size: Optional[Tuple[int, int]] = typer.Option(None, "--image-size", help="Image width and height in pixels, when there is no photo.", show_default=False),
+    scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of --landmarks: ibug68, ibug49, all or a CSV file."),
+    method: str = MethodOpt,
+    lambda_t: Optional[float] = LambdaOpt,
+    lambda_c: Optional[float] = LambdaCOpt,
+    camera: Optional[str] = CameraOpt,
+    focal_length: Optional[float] = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: Optional[int] = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    model: Optional[Path] = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
+
+    \b
+    candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
+    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
+    """
+    from .model import load_model
+    from .pipeline import check_output_dir, fit_image, write_outputs
+
+    images = list(images or [])
+    if image is not None:
+        if images:
+            raise InputError("give the photo either as IMAGE or as --image, not both")
+        images = [image]
+    if landmarks is None and image_size is not None:
+        raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
+    if landmarks is not None and len(images) > 1:
+        raise InputError(f"--landmarks holds one face of one photo, but {len(images)} photos were given")
+    if not images and landmarks is None:
+        raise InputError("give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H")
+    if landmarks is not None and not images and image_size is None:
+        raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour))
+    m = load_model(model)
+    out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
+    if out_dir is not None:
+        check_output_dir(out_dir)  # an unwritable folder: one line, nothing done (exit 2)
+
+    detector = None
+    inputs: list = images if images else [None]
+    results: list[dict] = []
+    n_ok = n_failed = 0
+    for path in inputs:  # one iteration per photo
+        entry: dict = {"image": None if path is None else str(path), "faces": []}
+        try:
+            if landmarks is None and detector is None:
+                from .detect import DlibDetector
+
+                detector = DlibDetector(upsample=upsample, cnn=cnn)
+            res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
+                            model=m, options=options, image_size=image_size)
+            if not res.faces:
+                raise InputError("no face found (try --upsample 2 or --cnn)", path)
+            entry = write_outputs(res, out_dir, model=m) if out_dir is not None else res.to_dict()
+            n_ok += 1
+            if not json_out:
+                typer.echo(f"{path if path is not None else landmarks}: {len(res.faces)} of "
+                           f"{res.n_detected} face(s) fitted in {res.timing['total']:.2f} s")
+                for k, face in enumerate(res.faces):
+                    typer.echo(_face_line(k, face))
+                if out_dir is not None:
+                    o = entry["outputs"]
+                    typer.echo("  wrote " + ", ".join(str(p) for p in [o["json"], o["overlay"], *o["meshes"]] if p))
+        except CandidefitError as exc:
+            n_failed += 1
+            _error(exc)
+            entry["error"] = str(exc)
+        results.append(entry)
+    if json_out:
+        _print_json(results[0] if len(results) == 1 else {"images": results})
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)
+
+
+def track(
+    videos: List[Path] = typer.Argument(..., help="Video files (mp4, avi, mov, mkv...)."),
+    output: Path = typer.Option(Path("."), "-o", "--output", help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4."),
+    smooth: Optional[float] = typer.Option(None, "--smooth", help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none)."),
+    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape is then shared by all later frames."),
+    share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
+    video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Stop after this many frames."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar with frames per second on stderr."),
+    method: str = MethodOpt,
+    lambda_t: Optional[float] = LambdaOpt,
+    lambda_c: Optional[float] = LambdaCOpt,
+    camera: Optional[str] = CameraOpt,
+    focal_length: Optional[float] = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: Optional[int] = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    model: Optional[Path] = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Fit every frame of videos; write a per-frame table and an overlay video."""
+    from .detect import DlibDetector
+    from .model import load_model
+    from .pipeline import check_output_dir, track_video
+
+    if max_frames is not None and max_frames < 1:
+        raise InputError(f"--max-frames must be at least 1, got {max_frames}")
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour))
+    m = load_model(model)
+    check_output_dir(output)
+    detector = DlibDetector(upsample=upsample, cnn=cnn)
+    summaries, n_ok, n_failed = [], 0, 0
+    for video in videos:  # one iteration per video
+        entry: dict = {"video": str(video)}
+        try:
+            res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
+                              share_shape=share_shape, smooth=smooth, write_video=video_out,
+                              progress=progress and not json_out, max_frames=max_frames)
+            entry.update(res.summary())
+            for w in res.warnings:
+                typer.echo(f"candidefit: warning: {w}", err=True)
+            if res.n_found == 0:
+                raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
+            n_ok += 1
+            if not json_out:
+                typer.echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
+                           + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else [])]))
+        except CandidefitError as exc:
+            n_failed += 1
+            _error(exc)
+            entry["error"] = str(exc)
+        summaries.append(entry)
+    if json_out:
+        _print_json(summaries[0] if len(summaries) == 1 else {"videos": summaries})
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)
+
+
+def find_demo_images() -> Path:
+    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
+    beside the checkout (or beside the current folder).
+
+    Raises
+    ------
+    InputError
+        If none holds the demo photos.
+    """
+    candidates = []
+    if os.environ.get("CANDIDEFIT_SHARED"):
+        candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
+    candidates += [Path(__file__).resolve().parents[2].parent / "shared" / "images",
+                   Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    for c in candidates:
+        if any((c / n).is_file() for n in DEMO_IMAGES):
+            return c
+    raise InputError("demo photos not found; looked in " + ", ".join(str(c) for c in candidates)
+                     + " (set CANDIDEFIT_SHARED or use --images DIR)")
+
+
+def demo(
+    output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
+    images_dir: Optional[Path] = typer.Option(None, "--images", help="Folder of the demo photos (default ../shared/images)."),
+    method: str = MethodOpt,
+    model: Optional[Path] = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
+    from .detect import DlibDetector
+    from .model import load_model
+    from .pipeline import check_output_dir, fit_image, write_outputs
+
+    folder = images_dir if images_dir is not None else find_demo_images()
+    names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
+    if not names:
+        raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
+    options = _options({"method": method})
+    m = load_model(model)
+    check_output_dir(output)
+    detector = DlibDetector()
+    rows, entries, n_ok, n_failed = [], [], 0, 0
+    for name in names:  # four photos
+        path = folder / name
+        try:
+            t = time.perf_counter()
+            res = fit_image(path, detector, model=m, options=options)  # the largest face
+            if not res.faces:
+                raise InputError("no face found", path)
+            entry = write_outputs(res, output, model=m)
+            r = res.faces[0].result
+            rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,
+                         time.perf_counter() - t))
+            entries.append(entry)
+            n_ok += 1
+        except CandidefitError as exc:
+            n_failed += 1
+            _error(exc)
+            entries.append({"image": str(path), "faces": [], "error": str(exc)})
+    if json_out:
+        _print_json({"output": str(output), "images": entries})
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"candidefit demo ({options.method}) -> {output}")
+        for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
+            table.add_column(col, justify="left" if col == "image" else "right")
+        for name, n, p, rmse, ef, dt in rows:
+            ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
+            table.add_row(name, str(n), ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
+        Console().print(table)
+        typer.echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)
