@@ -22,6 +22,9 @@ Metrics
     to the truth with the least-squares similarity transform (Umeyama 1991,
     :func:`similarity_align`): the projective and weak-perspective cameras absorb a global
     scale, rotation and translation of the shape, so these are not the shape's error.
+``neutral_vertex_mse``
+    (synthetic) ``neutral_vertex_mse`` is the same for the undeformed mean face ``v̄`` (the
+    error of estimating nothing), the reference a useful fit must beat.
 ``shape_param_rmse``, ``animation_param_rmse``
     (synthetic) RMS over all units of ``(p̂_j − p_j)·d_j``, the parameter error expressed as the
     largest vertex displacement it causes (model units); units not estimated count with
@@ -260,6 +263,7 @@ class FitRecord:
     iterations: int | None = None
     converged: bool | None = None
     vertex_mse: float | None = None
+    neutral_vertex_mse: float | None = None
     shape_param_rmse: float | None = None
     animation_param_rmse: float | None = None
 
@@ -307,6 +311,8 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
         extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
         extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
         extra["noise_floor"] = noise_floor(face, scheme, landmarks)
+        neutral = similarity_align(model.vertices[used], face.v_true[used])
+        extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
     return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
                      e_flipw=float(res.e_flipw), estimated_animation_units=len(res.estimated_animation),
                      estimated_shape_units=len(res.estimated_shape),
@@ -514,6 +520,7 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
         d["mse_to_noise_floor"] = (d["mse_px2"] / d["noise_floor"]) if ok and d["noise_floor"] else None
         d["vertex_mse"] = _mean([r.vertex_mse for r in ok])
         d["vertex_mse_median"] = _median([r.vertex_mse for r in ok])
+        d["neutral_vertex_mse"] = _mean([r.neutral_vertex_mse for r in ok])
         d["shape_param_rmse"] = _mean([r.shape_param_rmse for r in ok])
         d["animation_param_rmse"] = _mean([r.animation_param_rmse for r in ok])
     return d

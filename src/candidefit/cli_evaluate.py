@@ -1,0 +1,107 @@
+"""``candidefit evaluate``: the evaluation of issue #4 as a command (registered in cli.py with
+``app.command("evaluate")(evaluate)``).
+
+Prints the per-variant table (or, with ``--json``, one JSON object on stdout), shows a progress
+bar on stderr, and with ``-o DIR`` writes the Markdown report, plots, results.json and
+records.csv. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .errors import InputError
+
+__all__ = ["evaluate"]
+
+
+def _parse_variants(text: str | None):
+    from .evaluation import VARIANTS
+
+    if text is None:
+        return VARIANTS
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not names:
+        raise InputError("--variants: give at least one variant")
+    return names
+
+
+def evaluate(
+    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth) or real (annotated photos)."),
+    images: Optional[Path] = typer.Option(None, "--images", help="Folder of real images with .pts beside them "
+                                          "(default ../shared/images)."),
+    trials: int = typer.Option(200, "--trials", help="Number of synthetic faces."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the synthetic faces."),
+    noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
+    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all."),
+    lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
+    lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here."),
+    json_out: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
+    variants: Optional[str] = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
+    no_sweeps: bool = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps."),
+    model: Optional[Path] = typer.Option(None, "--model", help="CANDIDE-3 .wfm file."),
+):
+    """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    from .evaluation import EvaluationConfig, run_evaluation
+    from .model import load_model
+    from .report import main_table, write_report
+
+    config = EvaluationConfig(data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks,
+                              lambda_t=lambda_t, lambda_c=lambda_c, variants=_parse_variants(variants),
+                              jobs=jobs, images=images, sweeps=not no_sweeps).validated()
+    m = load_model(model)
+    err = Console(stderr=True)
+    with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True) as bar:
+        task = bar.add_task(f"{config.data}", total=None)
+
+        def progress(done, total):
+            bar.update(task, completed=done, total=total)
+
+        result = run_evaluation(config, m, progress)
+    if output is not None:
+        command = "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+            if len(sys.argv) > 1 and sys.argv[1] == "evaluate" else None
+        written = write_report(result, output, command)
+        if not json_out:
+            err.print(f"wrote {len(written)} files to {output}")
+    s = result.summary
+    if json_out:
+        from .result import _clean
+
+        sys.stdout.write(json.dumps(_clean(s), indent=2, allow_nan=False) + "\n")
+        sys.stdout.flush()
+        return
+    from rich.table import Table
+
+    con = Console()
+    if not con.is_terminal:
+        con = Console(width=170)  # a pipe or file gets the whole table, unsquashed
+    headers, rows = main_table(s)
+    t = Table(title=f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
+                    + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else ""))
+    for i, h in enumerate(headers):
+        t.add_column(h, justify="left" if i == 0 else "right")
+    for r in rows:
+        t.add_row(*r)
+    con.print(t)
+    comp = s.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+    if comp and comp["mse_reduction_pct"] is not None:
+        con.print(f"DLT-S-lambda vs A6-WP: MSE {comp['mse_reduction_pct']:.1f}% lower, mean E_flip "
+                  f"{(comp['e_flip_reduction_pct'] or 0):.1f}% lower, MSE lower on "
+                  f"{comp['mse_lower_on_faces']}/{comp['faces_compared']} faces (paper: 90.5%, 94.7%)")
+    if s["failed"]:
+        con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
+    con.print(f"{s['fits']} fits in {s['wall_time_s']:.1f} s")

@@ -1,0 +1,388 @@
+"""Tables, the Markdown report and the PNG plots of ``candidefit evaluate`` (matplotlib, Agg).
+
+:func:`write_report` writes into a folder (every file atomically):
+
+- ``report.md`` — the protocol, the main table, the sweeps, the comparison with the paper;
+- ``results.json`` — the summary (the ``--json`` object);
+- ``records.csv`` — one row per face and fit configuration;
+- ``boxplots.png`` (MSE and ``E_flip`` per variant, the paper's Fig. 4), ``lambda_t.png``,
+  ``lambda_c.png`` (number of subsets, MSE, ``E_flip``), ``noise.png`` (synthetic: MSE and
+  vertex error against pixel noise) and ``per_face.png`` (A-WP, DLT-S, DLT-S-λ per face, the
+  paper's Fig. 5).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .io_utils import atomic_path, atomic_write_text
+
+__all__ = [
+    "main_table",
+    "markdown_table",
+    "sweep_tables",
+    "markdown_report",
+    "plot_boxplots",
+    "plot_lambda_t",
+    "plot_lambda_c",
+    "plot_noise",
+    "plot_per_face",
+    "records_csv",
+    "write_report",
+]
+
+
+def _fmt(x, digits: int = 3) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x)
+    if not math.isfinite(x):
+        return "–"
+    if x != 0 and (abs(x) < 10 ** -(digits - 1) or abs(x) >= 1e5):
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}" if abs(x) >= 1 else f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
+
+
+def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """Headers and rows (strings) of the per-variant table."""
+    synthetic = summary["data"] == "synthetic"
+    headers = ["variant", "mse_px2"] + (["×floor"] if synthetic else []) + [
+        "e_flip mean", "e_flip max", "faces flipped", "e_flipw mean", "AU", "SU", "ms/fit"]
+    if synthetic:
+        headers += ["vertex_mse", "SU err", "AU err"]
+    headers += ["failed"]
+    rows = []
+    for v, s in summary["variants"].items():
+        row = [v, _fmt(s["mse_px2"])]
+        if synthetic:
+            row.append(_fmt(s.get("mse_to_noise_floor")))
+        frac = s["e_flip_trial_fraction"]
+        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]),
+                "–" if frac is None else f"{100 * frac:.0f}%", _fmt(s["e_flipw_mean"]),
+                _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
+                _fmt(s["time_ms_median"])]
+        if synthetic:
+            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")),
+                    _fmt(s.get("animation_param_rmse"))]
+        row.append(f"{s['failed']}/{s['faces']}")
+        rows.append(row)
+    return headers, rows
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
+    synthetic = summary["data"] == "synthetic"
+    out = {}
+    for name, key in (("lambda_t", "lambda_t"), ("lambda_c", "lambda_c"), ("noise", "noise_px")):
+        per = summary.get("sweeps", {}).get(name)
+        if not per:
+            continue
+        headers = ["variant", key, "subsets (SU+AU)", "mse_px2"] + (["noise floor"] if synthetic else []) + [
+            "e_flip mean", "faces flipped"] + (["vertex_mse"] if synthetic else []) + ["failed"]
+        rows = []
+        for v, items in per.items():
+            for it in items:
+                frac = it["e_flip_trial_fraction"]
+                sub = ("–" if it["shape_subsets"] is None
+                       else f"{it['shape_subsets']}+{it['animation_subsets']}")
+                row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
+                if synthetic:
+                    row.append(_fmt(it.get("noise_floor")))
+                row += [_fmt(it["e_flip_mean"]), "–" if frac is None else f"{100 * frac:.0f}%"]
+                if synthetic:
+                    row.append(_fmt(it.get("vertex_mse")))
+                row.append(f"{it['failed']}/{it['faces']}")
+                rows.append(row)
+        out[name] = (headers, rows)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Plots
+# ------------------------------------------------------------------------------------------
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    _plt().close(fig)
+    return Path(path)
+
+
+def _main_records(records, summary):
+    """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
+    from .evaluation import FitConfig
+
+    noise = summary["noise_px"]
+    out = {}
+    for v in summary["variants"]:
+        c = FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], noise)
+        out[v] = [r for r in records if r.config == c]
+    return out
+
+
+def plot_boxplots(records, summary: dict, path: Path) -> Path:
+    """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4); failed fits are left out
+    of the boxes and counted in the labels."""
+    plt = _plt()
+    per = _main_records(records, summary)
+    names = list(per)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    labels = [f"{v}" + (f"\n({sum(not r.ok for r in per[v])} failed)" if any(not r.ok for r in per[v]) else "")
+              for v in names]
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in per[v] if r.ok] or [np.nan] for v in names]
+        ax.boxplot(data, tick_labels=labels, showmeans=True)
+        ax.set_title(title)
+        ax.tick_params(axis="x", rotation=45)
+        if key == "mse_px2":
+            ax.set_yscale("log")
+            floor = summary["variants"][names[0]].get("noise_floor")
+            if floor:
+                ax.axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
+                ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{summary['data']} faces: {summary['trials']}, landmarks {summary['landmarks']}")
+    return _save(fig, path)
+
+
+def _sweep_plot(summary, name, key, path, xlog, with_subsets):
+    plt = _plt()
+    per = summary["sweeps"][name]
+    synthetic = summary["data"] == "synthetic"
+    n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
+    ax_i = 0
+    if with_subsets:
+        ax = axes[ax_i]
+        ax_i += 1
+        items = next(iter(per.values()))
+        ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
+                                            for it in items], "o-k")
+        ax.set_title("number of subsets (SU + AU)")
+    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"),
+              ("e_flip_trial_fraction", "faces with a flip")]
+    if synthetic:
+        panels.append(("vertex_mse", "vertex MSE (model units²)"))
+    for metric, title in panels:
+        ax = axes[ax_i]
+        ax_i += 1
+        for v, items in per.items():
+            xs = [it[key] for it in items]
+            ys = [np.nan if it[metric] is None else it[metric] for it in items]
+            ax.plot(xs, ys, "o-", label=v)
+        if metric == "mse_px2" and synthetic and name != "noise":
+            fl = per[next(iter(per))][0].get("noise_floor")
+            if fl:
+                ax.axhline(fl, color="grey", ls="--", lw=1, label="noise floor")
+        if metric == "mse_px2" and synthetic and name == "noise":
+            items = next(iter(per.values()))
+            ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
+                    label="noise floor")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if xlog:
+            ax.set_xscale("log")
+    for ax in axes:
+        ax.set_xlabel(key.replace("_px", " (px)").replace("lambda_t", "λ_t").replace("lambda_c", "λ_c"))
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_lambda_t(summary: dict, path: Path) -> Path:
+    """The λ_t sweep: MSE, mean ``E_flip``, fraction of faces with a flip (and vertex MSE)."""
+    return _sweep_plot(summary, "lambda_t", "lambda_t", path, True, False)
+
+
+def plot_lambda_c(summary: dict, path: Path) -> Path:
+    """The λ_c sweep: number of subsets, MSE, ``E_flip`` (and vertex MSE)."""
+    return _sweep_plot(summary, "lambda_c", "lambda_c", path, False, True)
+
+
+def plot_noise(summary: dict, path: Path) -> Path:
+    """MSE (with the noise floor), ``E_flip`` and vertex MSE against the pixel noise."""
+    return _sweep_plot(summary, "noise", "noise_px", path, False, False)
+
+
+def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S", "DLT-S-lambda")) -> Path:
+    """Per-face MSE and ``E_flip`` of A-WP, DLT-S and DLT-S-λ (the paper's Fig. 5), faces in
+    order of DLT-S-λ's MSE."""
+    plt = _plt()
+    per = _main_records(records, summary)
+    variants = [v for v in variants if v in per]
+    ref = per.get("DLT-S-lambda") or per[variants[0]]
+    order = np.argsort([r.mse_px2 if r.ok else np.inf for r in ref], kind="stable")
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for v in variants:
+        recs = per[v]
+        for ax, key in zip(axes, ("mse_px2", "e_flip")):
+            ys = np.array([getattr(recs[i], key) if recs[i].ok else np.nan for i in order], dtype=float)
+            ax.plot(np.arange(len(order)), ys, ".-", lw=0.8, ms=3, label=v)
+    axes[0].set_ylabel("MSE (px²)")
+    axes[0].set_yscale("log")
+    axes[1].set_ylabel("E_flip")
+    axes[1].set_xlabel("face (sorted by DLT-S-λ MSE)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------
+# Files
+# ------------------------------------------------------------------------------------------
+
+def records_csv(records) -> str:
+    """All records as CSV text (one row per face and fit configuration)."""
+    from dataclasses import fields
+
+    from .evaluation import FitRecord
+
+    names = [f.name for f in fields(FitRecord)]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for r in records:
+        w.writerow(["" if getattr(r, n) is None else getattr(r, n) for n in names])
+    return buf.getvalue()
+
+
+def _protocol(summary: dict) -> str:
+    cfg = summary["config"]
+    lines = [f"- data: **{summary['data']}**, {summary['trials']} faces, seed {summary['seed']}, "
+             f"landmark scheme `{summary['landmarks']}`",
+             f"- λ_t = {summary['lambda_t']:g} (variants with the prior), λ_c = {summary['lambda_c']:g}"]
+    if summary["data"] == "synthetic":
+        syn = cfg["synthetic"]
+        active = "all" if syn["active_action_units"] is None else syn["active_action_units"]
+        lines += [
+            f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
+            f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
+            f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
+            "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
+            f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
+            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, offset ±{syn['offset_range']:g}; "
+            f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
+        ]
+    else:
+        lines.append(f"- images: `{cfg['images']}` (faces with a `.pts` annotation: "
+                     f"{', '.join(summary['faces'])})")
+    lines.append(f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
+                 f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)")
+    return "\n".join(lines)
+
+
+def markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
+    """The Markdown report of a run (``plots``: name -> relative PNG path)."""
+    plots = plots or {}
+    parts = [f"# candidefit evaluation: {summary['data']} faces", ""]
+    if command:
+        parts += ["```", command, "```", ""]
+    parts += ["## Protocol", "", _protocol(summary), "", "## Variants", ""]
+    h, rows = main_table(summary)
+    parts += [markdown_table(h, rows), ""]
+    parts += ["Columns: `mse_px2` the paper's MSE (mean over faces); `×floor` its ratio to the noise "
+              "floor (the true model's MSE against the noisy points); `faces flipped` the fraction of "
+              "faces with `E_flip > 0`; AU/SU estimated action/shape units; `vertex_mse` mean squared 3D "
+              "error of all used vertices after a similarity alignment (model units²); SU/AU err the "
+              "RMS parameter error as vertex displacement (model units).", ""]
+    neutral = next((v.get("neutral_vertex_mse") for v in summary["variants"].values()
+                    if v.get("neutral_vertex_mse") is not None), None)
+    if neutral is not None:
+        parts += [f"Reference: the undeformed mean face has `vertex_mse` {_fmt(neutral)} "
+                  "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
+    if "boxplots" in plots:
+        parts += [f"![MSE and E_flip per variant]({plots['boxplots']})", ""]
+    comp = summary.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+    if comp:
+        parts += ["## DLT-S-λ against A6-WP", "",
+                  f"- MSE {_fmt(summary['variants']['A6-WP']['mse_px2'])} → "
+                  f"{_fmt(summary['variants']['DLT-S-lambda']['mse_px2'])} px² "
+                  f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
+                  f"- mean E_flip {_fmt(summary['variants']['A6-WP']['e_flip_mean'])} → "
+                  f"{_fmt(summary['variants']['DLT-S-lambda']['e_flip_mean'])} "
+                  f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
+                  f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
+                  f"{comp['faces_compared']} faces", ""]
+    if "per_face" in plots:
+        parts += [f"![per-face MSE and E_flip]({plots['per_face']})", ""]
+    est = summary.get("estimable")
+    if est:
+        parts += ["## Estimable parameters", "",
+                  markdown_table(["scheme", "pairs", "action units", "shape units", "subsets (SU+AU)"],
+                                 [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
+                                   f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
+                  "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
+    for name, (h, rows) in sweep_tables(summary).items():
+        title = {"lambda_t": "λ_t sweep", "lambda_c": "λ_c sweep", "noise": "Noise sweep"}[name]
+        parts += [f"## {title}", "", markdown_table(h, rows), ""]
+        if name in plots:
+            parts += [f"![{title}]({plots[name]})", ""]
+    return "\n".join(parts)
+
+
+def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
+    """Write report.md, results.json, records.csv and the PNG plots into ``out_dir``.
+
+    Parameters
+    ----------
+    result : EvaluationResult
+    out_dir : path
+        Created if missing.
+    command : str, optional
+        The command line that produced the run (quoted in the report).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s, recs = result.summary, result.records
+    written = []
+    plots = {}
+    written.append(plot_boxplots(recs, s, out / "boxplots.png"))
+    plots["boxplots"] = "boxplots.png"
+    if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
+        written.append(plot_per_face(recs, s, out / "per_face.png"))
+        plots["per_face"] = "per_face.png"
+    sweeps = s.get("sweeps", {})
+    for name, fn in (("lambda_t", plot_lambda_t), ("lambda_c", plot_lambda_c), ("noise", plot_noise)):
+        if sweeps.get(name):
+            written.append(fn(s, out / f"{name}.png"))
+            plots[name] = f"{name}.png"
+    written.append(atomic_write_text(out / "report.md", markdown_report(s, plots, command)))
+    from .result import _clean
+
+    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
+    return written
