@@ -1,0 +1,186 @@
+"""Tests of the fit / track / demo command functions (registered by candidefit.cli)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+cv2 = pytest.importorskip("cv2")
+pytest.importorskip("dlib")
+
+from candidefit.cli_photo import demo, find_demo_images, fit, track  # noqa: E402
+from candidefit.errors import InputError  # noqa: E402
+from candidefit.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402
+from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
+
+app = typer.Typer(pretty_exceptions_enable=False)
+app.command()(fit)
+app.command()(track)
+app.command()(demo)
+
+
+class Run:
+    """Outcome of a command as ``candidefit.cli.main`` reports it: InputError -> one line, status 2."""
+
+    def __init__(self, args):
+        res = CliRunner().invoke(app, [str(a) for a in args])
+        self.stdout, self.stderr = res.stdout, res.stderr
+        self.code = res.exit_code
+        if isinstance(res.exception, InputError):
+            self.stderr += f"candidefit: error: {res.exception}\n"
+            self.code = 2
+        elif res.exception is not None and not isinstance(res.exception, SystemExit):
+            raise res.exception
+
+    @property
+    def error_lines(self):
+        return [ln for ln in self.stderr.splitlines() if ln.startswith("candidefit: error:")]
+
+
+@pytest.fixture(scope="module")
+def small_photo(shared_dir, tmp_path_factory) -> Path:
+    """obama.jpg cropped and halved (fast to detect)."""
+    img = read_image(shared_dir / "images" / "obama.jpg")[60:520, 240:760]
+    path = tmp_path_factory.mktemp("photo") / "face.png"
+    return write_image(path, cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory) -> dict:
+    d = tmp_path_factory.mktemp("bad")
+    (d / "notes.jpg").write_text("hello")
+    write_image(d / "blank.png", np.full((120, 160, 3), 127, np.uint8))
+    return {"text": d / "notes.jpg", "noface": d / "blank.png", "missing": d / "missing.png"}
+
+
+def test_fit_photo_json_and_files(small_photo, tmp_path):
+    r = Run(["fit", small_photo, "-o", tmp_path, "--json", "--method", "A6-WP"])
+    assert r.code == 0, r.stderr
+    d = json.loads(r.stdout)  # exactly one JSON object
+    assert d["image"] == str(small_photo) and len(d["faces"]) == 1
+    face = d["faces"][0]
+    assert face["method"] == "A6-WP" and len(face["box"]) == 4
+    assert set(face["timing"]) == {"detection", "landmarks", "fit"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.json", "face_face0.obj", "face_face0.ply", "face_overlay.png"]
+    assert json.loads((tmp_path / "face.json").read_text())["faces"][0]["box"] == face["box"]
+
+
+def test_fit_human_output(small_photo, tmp_path):
+    r = Run(["fit", small_photo, "-o", tmp_path, "--method", "A6-WP"])
+    assert r.code == 0
+    assert "1 of 1 face(s)" in r.stdout and "face_overlay.png" in r.stdout
+
+
+def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
+    args = ["fit", bad_inputs["text"], small_photo, bad_inputs["noface"], bad_inputs["missing"],
+            "-o", tmp_path, "--json", "--method", "A6-WP"]
+    r = Run(args)
+    assert r.code == 1  # some inputs done, some not
+    d = json.loads(r.stdout)
+    assert [len(e["faces"]) for e in d["images"]] == [0, 1, 0, 0]
+    assert [("error" in e) for e in d["images"]] == [True, False, True, True]
+    lines = r.error_lines
+    assert len(lines) == 3
+    assert "notes.jpg" in lines[0] and "not an image" in lines[0]
+    assert "blank.png" in lines[1] and "no face" in lines[1]
+    assert "missing.png" in lines[2] and "no such" in lines[2]
+    assert (tmp_path / "face_overlay.png").is_file() and not (tmp_path / "blank.json").exists()
+
+
+def test_fit_nothing_done_exits_2(bad_inputs, tmp_path):
+    r = Run(["fit", bad_inputs["text"], bad_inputs["missing"], "-o", tmp_path])
+    assert r.code == 2 and len(r.error_lines) == 2 and r.stdout == ""
+
+
+def test_fit_unwritable_output_folder(small_photo, tmp_path):
+    (tmp_path / "file").write_text("x")
+    r = Run(["fit", small_photo, "-o", tmp_path / "file" / "out"])
+    assert r.code == 2 and len(r.error_lines) == 1 and "cannot write into output folder" in r.error_lines[0]
+
+
+def test_fit_landmark_only_form(shared_dir, tmp_path):
+    pts = shared_dir / "images" / "einstein.pts"
+    r = Run(["fit", "--landmarks", pts, "--image-size", 817, 1024, "--json", "--method", "A6-WP",
+             "--camera", "weak", "--contour", "exclude"])
+    assert r.code == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["image"] is None and d["image_size"] == [817, 1024] and len(d["faces"]) == 1
+    face = d["faces"][0]
+    assert face["source"] == "landmarks" and face["contour"] == "exclude" and face["confidence"] is None
+    assert face["landmark_indices"] and min(face["landmark_indices"]) >= 17  # jaw line (0-16) left out
+    ref = read_landmarks(pts)
+    assert face["reprojection_rmse_px"] / inter_ocular_distance(ref) < 0.05
+    assert list(tmp_path.iterdir()) == []  # nothing written without -o
+
+
+def test_fit_landmarks_with_image_writes_overlay(shared_dir, tmp_path):
+    r = Run(["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image",
+             shared_dir / "images" / "einstein.jpg", "-o", tmp_path, "--lambda", 30, "--json"])
+    assert r.code == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["faces"][0]["lambda_t"] == 30 and d["faces"][0]["e_flip"] == 0
+    assert (tmp_path / "einstein_overlay.png").is_file()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["fit"], "give one or more photos"),
+    (["fit", "a.jpg", "b.jpg", "--landmarks", "x.pts"], "one face of one photo"),
+    (["fit", "--landmarks", "x.pts"], "--image-size"),
+    (["fit", "--image-size", 10, 10], "needs --landmarks"),
+    (["fit", "a.jpg", "--method", "nope"], "unknown method"),
+    (["fit", "a.jpg", "--lambda-c", 2], "--lambda-c"),
+])
+def test_fit_option_errors(args, message):
+    r = Run(args)
+    assert r.code == 2 and len(r.error_lines) == 1 and message in r.error_lines[0]
+
+
+def test_track_good_and_corrupt_video(small_photo, tmp_path):
+    img = read_image(small_photo)
+    clip = tmp_path / "clip.avi"
+    with VideoOverlayWriter(clip, fps=10) as w:
+        for k in range(3):
+            w.write(np.roll(img, 3 * k, axis=1))
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video")
+    out = tmp_path / "out"
+    r = Run(["track", bad, clip, "-o", out, "--json", "--method", "A6-WP", "--settle-frames", 2, "--smooth", 0.7])
+    assert r.code == 1
+    d = json.loads(r.stdout)
+    assert "error" in d["videos"][0] and d["videos"][1]["frames"] == 3 and d["videos"][1]["frames_with_face"] == 3
+    assert len(r.error_lines) == 1 and "bad.mp4" in r.error_lines[0]
+    assert (out / "clip_track.csv").is_file() and (out / "clip_overlay.mp4").is_file()
+    assert not any(p.name.startswith("bad") for p in out.iterdir())
+
+
+def test_track_only_corrupt_exits_2(tmp_path):
+    bad = tmp_path / "bad.avi"
+    bad.write_bytes(b"RIFF" + b"\x00" * 64)
+    r = Run(["track", bad, "-o", tmp_path / "out", "--no-progress"])
+    assert r.code == 2 and len(r.error_lines) == 1
+
+
+def test_find_demo_images(shared_dir):
+    assert find_demo_images() == (shared_dir / "images").resolve() or \
+        find_demo_images().resolve() == (shared_dir / "images").resolve()
+
+
+def test_demo_on_one_photo(small_photo, tmp_path):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "obama.jpg").symlink_to(small_photo)  # a PNG named .jpg: OpenCV reads by content
+    out = tmp_path / "demo"
+    r = Run(["demo", "-o", out, "--images", folder, "--method", "A6-WP"])
+    assert r.code == 0, r.stderr
+    assert "obama.jpg" in r.stdout and "e_flip" in r.stdout
+    assert (out / "obama_overlay.png").is_file() and (out / "obama.json").is_file()
+
+
+def test_demo_without_photos(tmp_path):
+    r = Run(["demo", "-o", tmp_path / "demo", "--images", tmp_path])
+    assert r.code == 2 and "none of" in r.error_lines[0]
