@@ -340,6 +340,7 @@ class Camera(Protocol):
     def project(self, X: Any) -> np.ndarray: ...
     def jacobian_params(self, X: Any) -> np.ndarray: ...
     def jacobian_points(self, X: Any) -> np.ndarray: ...
+    def linearize(self, X: Any) -> tuple: ...  # (x, jacobian_points, jacobian_params)
     def pose_dict(self) -> dict: ...
     def to_dict(self) -> dict: ...
 
@@ -422,6 +423,10 @@ class WeakPerspectiveCamera:
         """``d x / d X``, shape (..., N, 2, 3)."""
         X = _points(X)
         return np.broadcast_to(self.scale * self.R[:2], X.shape[:-1] + (2, 3)).copy()
+
+    def linearize(self, X: Any):
+        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
+        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
 
     def pose_dict(self) -> dict:
         """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation, scale."""
@@ -565,6 +570,10 @@ class PinholeCamera:
         R = self.R
         return self._dproj(X @ R.T + self.t) @ R
 
+    def linearize(self, X: Any):
+        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
+        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
+
     def pose_dict(self) -> dict:
         """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation,
         camera centre, focal length and principal point (pixels)."""
@@ -618,6 +627,16 @@ class ProjectiveCamera:
     def with_params(self, p: Any) -> "ProjectiveCamera":
         return ProjectiveCamera(_check_params(p, 12, "ProjectiveCamera").reshape(3, 4))
 
+    @classmethod
+    def _trusted(cls, P: np.ndarray) -> "ProjectiveCamera":
+        """Construct without validation, for solvers updating an already valid camera by a
+        small finite step (the caller checks the outcome's cost)."""
+        obj = object.__new__(cls)
+        P = np.array(P, dtype=float).reshape(3, 4)
+        P.setflags(write=False)
+        object.__setattr__(obj, "P", P)
+        return obj
+
     def _homogeneous(self, X: np.ndarray):
         Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
         q = Xh @ self.P.T  # (..., N, 3)
@@ -642,6 +661,26 @@ class ProjectiveCamera:
         Xh, x, w = self._homogeneous(_points(X))
         M = self.P[:, :3]
         return (M[:2] - x[..., :, None] * M[2]) / w[..., None, None]
+
+    def linearize(self, X: Any):
+        """Projections and both Jacobians at once (one homogeneous pass).
+
+        Returns
+        -------
+        x : ndarray (..., N, 2)
+        J_points : ndarray (..., N, 2, 3)
+        J_params : ndarray (..., N, 2, 12)
+        """
+        Xh, x, w = self._homogeneous(_points(X))
+        M = self.P[:, :3]
+        winv = 1.0 / w[..., None]
+        Jx = (M[:2] - x[..., :, None] * M[2]) * winv[..., None]
+        Xw = Xh * winv
+        Jp = np.zeros(Xh.shape[:-1] + (2, 12))
+        Jp[..., 0, 0:4] = Xw
+        Jp[..., 1, 4:8] = Xw
+        Jp[..., 8:12] = -x[..., :, None] * Xw[..., None, :]
+        return x, Jx, Jp
 
     def pose_dict(self) -> dict:
         """JSON-able: the matrix and, for a finite camera (left 3x3 block invertible), its
@@ -756,8 +795,9 @@ def _normaliser(Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid to 0 and the mean
     distance to sqrt(dim)."""
     d = Y.shape[1]
-    c = np.average(Y, axis=0, weights=w)
-    mean_dist = np.average(np.linalg.norm(Y - c, axis=1), weights=w)
+    wsum = w.sum()
+    c = (w @ Y) / wsum
+    mean_dist = (w @ np.sqrt(np.einsum("ij,ij->i", Y - c, Y - c))) / wsum
     s = math.sqrt(d) / mean_dist
     T = np.eye(d + 1)
     T[:d, :d] *= s
@@ -765,7 +805,7 @@ def _normaliser(Y: np.ndarray, w: np.ndarray) -> np.ndarray:
     return T
 
 
-def estimate_projective_dlt(X: Any, x: Any, weights: Any = None) -> np.ndarray:
+def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
     """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
 
     Both point sets are normalised isotropically (centroid at 0, mean distance sqrt(3) resp.
@@ -781,6 +821,9 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None) -> np.ndarray:
         Their pixel positions.
     weights : array_like, shape (N,), optional
         Non-negative weights multiplying each point's squared algebraic residual (0 drops it).
+    validate : bool
+        Check shapes, finiteness and degeneracy first (default). An iterative caller that has
+        validated the same point configuration once may pass False to skip the checks.
 
     Returns
     -------
@@ -794,21 +837,29 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None) -> np.ndarray:
         value of the DLT matrix below 1e-10 relative).
     """
     what = "projective DLT"
-    X, x, w = _correspondences(X, x, weights, 6, what)
-    _check_spread(X, w, what, 3)
-    _check_spread(x, w, what, 2)
-    used = w > 0
-    X, x, w = X[used], x[used], w[used]
+    if validate:
+        X, x, w = _correspondences(X, x, weights, 6, what)
+        _check_spread(X, w, what, 3)
+        _check_spread(x, w, what, 2)
+        used = w > 0
+        X, x, w = X[used], x[used], w[used]
+    else:
+        X, x = np.asarray(X, dtype=float), np.asarray(x, dtype=float)
+        w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
     U = _normaliser(X, w)
     T = _normaliser(x, w)
-    Xn = X @ U[:3, :3].T + U[:3, 3]
-    xn = x @ T[:2, :2].T + T[:2, 2]
-    Xh = np.column_stack([Xn, np.ones(len(Xn))])
-    Z = np.zeros_like(Xh)
-    rows_u = np.hstack([Xh, Z, -xn[:, :1] * Xh])
-    rows_v = np.hstack([Z, Xh, -xn[:, 1:] * Xh])
-    sw = np.sqrt(w)[:, None]
-    A = np.vstack([rows_u * sw, rows_v * sw])
+    n = len(X)
+    A = np.zeros((2 * n, 12))
+    Xh = A[:n, 0:4]  # rows u: [Xh, 0, -u Xh]; rows v: [0, Xh, -v Xh]
+    Xh[:, :3] = X * U[0, 0] + U[:3, 3]
+    Xh[:, 3] = 1.0
+    A[n:, 4:8] = Xh
+    xn = x * T[0, 0] + T[:2, 2]
+    A[:n, 8:12] = -xn[:, :1] * Xh
+    A[n:, 8:12] = -xn[:, 1:] * Xh
+    if weights is not None:
+        sw = np.sqrt(w)
+        A *= np.concatenate([sw, sw])[:, None]
     _, s, Vt = np.linalg.svd(A, full_matrices=False)
     if s[-2] < _NULLSPACE_TOL * s[0]:
         raise InputError(f"{what}: the correspondences do not determine a unique camera "

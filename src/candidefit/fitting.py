@@ -40,7 +40,7 @@ from . import cameras as cams
 from .errors import FitError, InputError
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
-from .prior import TopologyPrior, e_flip, e_flipw
+from .prior import TopologyPrior
 from .result import FitResult
 from .subsets import LAMBDA_C_DEFAULT, SubsetSplit, split_parameters
 
@@ -148,6 +148,10 @@ class FitOptions:
         Stop when the cost decreases by less than ``tol`` times its value.
     inner_iterations : int
         Gauss–Newton steps per subset and outer iteration.
+    camera_in_blocks : bool
+        Refine the camera together with every subset (default). With False the camera is only
+        re-estimated in its own step (the DLT for the projective camera), as in the paper; the
+        joint refinement converges in far fewer outer iterations (see docs/estimator.md).
     """
 
     method: str = "DLT-S-lambda"
@@ -159,9 +163,9 @@ class FitOptions:
     focal_length: float | None = None
     principal_point: tuple[float, float] | None = None
     max_iterations: int = 100
-    tol: float = 1e-7
+    tol: float = 1e-2
     inner_iterations: int = 1
-    camera_in_blocks: bool = False
+    camera_in_blocks: bool = True
 
     def validated(self) -> "FitOptions":
         m = get_method(self.method)
@@ -219,6 +223,12 @@ class FitSetup:
     contour: np.ndarray
     contour_mode: str
     outline_edges: np.ndarray
+    block_local: tuple[np.ndarray, ...] = ()
+    free_triangles: np.ndarray | None = None
+    free_de1: np.ndarray | None = None
+    free_de2: np.ndarray | None = None
+    free_de1_t: np.ndarray | None = None
+    free_de2_t: np.ndarray | None = None
 
     @property
     def n_shape(self) -> int:
@@ -244,12 +254,16 @@ def _outline_edges(model: CandideModel) -> np.ndarray:
     return u[keep]
 
 
-def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions) -> FitSetup:
-    """Precompute the :class:`FitSetup` (cached per model, scheme and subset options)."""
+def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
+            fix_shape: bool = False) -> FitSetup:
+    """Precompute the :class:`FitSetup` (cached per model, scheme and subset options).
+
+    With ``fix_shape`` the shape parameters are not estimated (held at given values).
+    """
     method = get_method(options.method)
     key = (id(model), scheme.name, tuple(np.asarray(scheme.point_indices).tolist()),
            tuple(np.asarray(scheme.vertex_indices).tolist()), tuple(np.asarray(scheme.contour).tolist()),
-           method.name, options.lambda_c, options.correlation, options.contour)
+           method.name, options.lambda_c, options.correlation, options.contour, fix_shape)
     hit = _SETUP_CACHE.get(key)
     if hit is not None and hit.model is model:
         return hit
@@ -267,19 +281,36 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions) ->
     an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c, restricted,
                           allowed=allowed_a)
     ks = model.n_shape_units
-    if method.subsets:
-        blocks = [np.array(U) for U in sh.subsets] + [np.array(U) + ks for U in an.subsets]
+    est_s = np.array(sh.estimable, dtype=np.int64)
+    est_a = np.array(an.estimable, dtype=np.int64) + ks
+    if fix_shape:
+        est_s = est_s[:0]
+    if method.joint:
+        # Ahlberg: everything jointly, then the action parameters with the shape fixed
+        blocks = [np.concatenate([est_s, est_a]), est_a]
+        sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
+        an = replace(an, subsets=(an.estimable,) if an.estimable else ())
+    elif method.subsets:
+        blocks = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
     else:
-        blocks = [np.concatenate([np.array(sh.estimable, dtype=int), np.array(an.estimable, dtype=int) + ks])]
+        blocks = [np.concatenate([est_s, est_a])]
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
     blocks = tuple(b.astype(np.int64) for b in blocks if b.size)
-    free = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
+    free = np.unique(np.concatenate(blocks)) if blocks else np.zeros(0, dtype=np.int64)
     basis_mat = np.hstack([model.S, model.A])
     basis = basis_mat.reshape(model.n_vertices, 3, -1)
     prior = TopologyPrior.from_basis(model.vertices, model.triangles, basis_mat)
-    setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, np.sort(free), pi, vi,
-                     contour, options.contour, _outline_edges(model))
+    moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
+    tri_free = np.flatnonzero(moved)
+    setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
+                     contour, options.contour, _outline_edges(model),
+                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
+                     free_triangles=tri_free,
+                     free_de1=np.ascontiguousarray(prior.de1[free][:, tri_free]),
+                     free_de2=np.ascontiguousarray(prior.de2[free][:, tri_free]),
+                     free_de1_t=np.ascontiguousarray(prior.de1[free][:, tri_free].transpose(1, 2, 0)),
+                     free_de2_t=np.ascontiguousarray(prior.de2[free][:, tri_free].transpose(1, 2, 0)))
     if len(_SETUP_CACHE) > 64:
         _SETUP_CACHE.clear()
     _SETUP_CACHE[key] = setup
@@ -335,132 +366,189 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, v_hat: np.ndarray, f: 
 
 
 # ------------------------------------------------------------------------------------------
-# Least squares
+# Least squares (Eq. 10), block by block
 # ------------------------------------------------------------------------------------------
 
-def _lm(fun, x0: np.ndarray, max_iter: int, mu0: float = 1e-3, tol: float = 1e-12):
-    """Levenberg–Marquardt on ``fun(x) -> (r, J)``; returns (x, cost).
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]ₓ`` (…, 3, 3) with ``[v]ₓ·w = v × w``."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
 
-    Solves ``(JᵀJ + μ·diag(JᵀJ) + μ·ε·I) δ = −Jᵀr``; a step is taken only if it lowers ``‖r‖²``
-    (else μ grows tenfold), so the cost never increases.
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+class _Solver:
+    """Minimises Eq. 10: Gauss–Newton outer iterations, each sweeping the blocks in turn.
+
+    At every outer iteration the landmark residuals and the prior (Eq. 9) are linearised once
+    in all free parameters (analytic Jacobians: ``∂x/∂X · B`` for the landmarks, the
+    closed-form normal derivatives for the prior), and the normal equations ``H = JᵀJ``,
+    ``g = Jᵀr`` are formed. The blocks (the subsets ``U_k``, each together with the camera
+    parameters when ``with_camera``) are then solved one after another, each with the others
+    held at their latest values (block Gauss–Seidel: ``g`` is updated after every block).
+    The resulting step is accepted only if the true, non-linear cost decreases; otherwise the
+    damping ``μ`` grows tenfold and the sweep is repeated (Levenberg–Marquardt).
     """
-    x = x0.copy()
-    r, J = fun(x)
-    cost = float(r @ r)
-    mu = mu0
-    n = x.size
-    for _ in range(max_iter):
-        g = J.T @ r
-        H = J.T @ J
-        d = np.diag(H).copy()
-        scale = max(float(d.max(initial=0.0)), 1e-12)
-        accepted = False
-        for _try in range(8):
-            A = H + mu * np.diag(d + 1e-9 * scale)
-            try:
-                step = -np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
-                step = -np.linalg.lstsq(A, g, rcond=None)[0]
-            x_new = x + step
-            r_new, J_new = fun(x_new)
-            c_new = float(r_new @ r_new)
-            if np.isfinite(c_new) and c_new <= cost:
-                accepted = True
-                break
-            mu *= 10.0
-        if not accepted:
-            break
-        rel = (cost - c_new) / max(cost, 1e-300)
-        x, r, J, cost = x_new, r_new, J_new, c_new
-        mu = max(mu / 10.0, 1e-9)
-        if rel < tol or cost == 0.0:
-            break
-        if n == 0:
-            break
-    return x, cost
 
-
-class _Problem:
-    """Eq. 10 for one set of feature points: residuals and Jacobians for the solvers."""
-
-    def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr):
+    def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p):
         self.setup = setup
         self.f = f
-        self.sq_lambda = math.sqrt(lambda_t) if setup.method.prior else 0.0
+        self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
-        self.refresh(np.zeros(setup.basis.shape[2]))
+        self.camera = camera
+        self.p = np.array(p, dtype=float)
+        self.mu = 1e-2
+        self.refresh()
 
-    def refresh(self, p):
-        self.X, self.B = self.corr.points_and_basis(self.setup, p)
+    # state -----------------------------------------------------------------------------------
+    def refresh(self) -> None:
+        """Recompute the model points, their basis and the edges from ``p`` and the correspondences."""
+        self.X, self.B = self.corr.points_and_basis(self.setup, self.p)
+        self.B_free = np.ascontiguousarray(self.B[:, :, self.setup.free])
+        self.e1, self.e2 = self.setup.prior.edges(self.p)
 
-    def landmark_residuals(self, camera, X):
-        return (camera.project(X) - self.f).ravel()
+    def landmark_cost(self, camera=None, X=None) -> float:
+        d = (camera or self.camera).project(self.X if X is None else X) - self.f
+        return float(np.einsum("ij,ij->", d, d))
 
-    def cost(self, camera, p) -> float:
-        X = self.X_at(p)
-        r = self.landmark_residuals(camera, X)
-        c = float(r @ r)
-        if self.sq_lambda:
-            c += self.sq_lambda ** 2 * self.setup.prior.value(p)
-        return c
+    def prior_value(self, e1=None, e2=None) -> float:
+        c = _cross(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
+        n = c / np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)[:, None]
+        d = n - self.setup.prior.n_bar
+        return float(np.einsum("ij,ij->", d, d))
 
-    def X_at(self, p):
-        w0 = (1.0 - self.corr.t)[:, None]
-        Xbar = w0 * self.setup.model.vertices[self.corr.i0] + (1 - w0) * self.setup.model.vertices[self.corr.i1]
-        return Xbar + self.B @ p
+    def cost(self) -> float:
+        """Eq. 10 at the current state."""
+        c = self.landmark_cost()
+        return c + self.lam * self.prior_value() if self.lam else c
 
-    def block_fun(self, camera, p, U):
-        """Residuals and Jacobian of Eq. 10 with respect to ``p[U]``, the rest held fixed."""
-        B_U = self.B[:, :, U]
-        p_work = p.copy()
+    # linearisation ---------------------------------------------------------------------------
+    def _normal_equations(self, with_camera: bool):
+        setup = self.setup
+        cam = self.camera
+        x, Jx, Jc = cam.linearize(self.X)
+        r = (x - self.f).ravel()
+        Jp = (Jx @ self.B_free).reshape(r.size, -1)
+        J = np.hstack([Jc.reshape(r.size, -1), Jp]) if with_camera else Jp
+        H = J.T @ J
+        g = J.T @ r
+        cost = float(r @ r)
+        if self.lam and setup.free_triangles.size:
+            # ∂n/∂p = M1·∂e1/∂p + M2·∂e2/∂p per triangle, with M1 = −(I − nnᵀ)[e2]ₓ/‖c‖ and
+            # M2 = (I − nnᵀ)[e1]ₓ/‖c‖ (c = e1 × e2, [v]ₓ the cross-product matrix)
+            tri = setup.free_triangles
+            e1, e2 = self.e1[tri], self.e2[tri]
+            c = _cross(e1, e2)
+            nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
+            n = c / nrm[:, None]
+            rp = (n - setup.prior.n_bar[tri]).ravel()
+            Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
+            M1 = -Pn @ _skew(e2)
+            M2 = Pn @ _skew(e1)
+            Jpr = (M1 @ setup.free_de1_t + M2 @ setup.free_de2_t).reshape(-1, setup.free.size)  # (3T_f, F)
+            nc = J.shape[1] - Jp.shape[1]
+            H[nc:, nc:] += self.lam * (Jpr.T @ Jpr)
+            g[nc:] += self.lam * (rp @ Jpr)
+        if self.lam:
+            cost += self.lam * self.prior_value()  # over all triangles, moved or not
+        return H, g, cost
 
-        def fun(x):
-            p_work[U] = x
-            X = self.X_at(p_work)
-            r = self.landmark_residuals(camera, X)
-            Jx = camera.jacobian_points(X)  # (n, 2, 3)
-            J = np.einsum("nij,njk->nik", Jx, B_U).reshape(-1, len(U))
-            if self.sq_lambda:
-                rp, Jp = self.setup.prior.residuals_and_jacobian(p_work, U)
-                r = np.concatenate([r, self.sq_lambda * rp])
-                J = np.vstack([J, self.sq_lambda * Jp])
-            return r, J
+    # iterations ------------------------------------------------------------------------------
+    def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool) -> bool:
+        """One outer iteration: linearise, sweep the blocks (columns of the free vector),
+        accept the step if it lowers Eq. 10. Returns False if no decrease could be found."""
+        H, g, cost = self._normal_equations(with_camera)
+        cam = self.camera
+        nc = cam.n_params if with_camera else 0
+        cols = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
+        diag = np.diag(H)
+        floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
+        damps = [diag[c] for c in cols]
+        free = self.setup.free
+        for _try in range(8):
+            delta = np.zeros(H.shape[0])
+            gc = g.copy()
+            for c, damp in zip(cols, damps):
+                Hb = H[c[:, None], c]
+                Hb.flat[::c.size + 1] += self.mu * damp + floor
+                try:
+                    db = -np.linalg.solve(Hb, gc[c])
+                except np.linalg.LinAlgError:
+                    db = -np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+                delta[c] += db
+                gc += H[:, c] @ db
+            dp = delta[nc:]
+            if not nc:
+                cam_new = cam
+            elif isinstance(cam, cams.ProjectiveCamera):
+                cam_new = cams.ProjectiveCamera._trusted(cam.P.ravel() + delta[:nc])
+            else:
+                try:
+                    cam_new = cam.with_params(cam.params + delta[:nc])
+                except InputError:
+                    self.mu *= 10.0
+                    continue
+            X_new = self.X + self.B_free @ dp
+            c_new = self.landmark_cost(cam_new, X_new)
+            if self.lam:
+                tri = self.setup.free_triangles
+                e1n, e2n = self.e1.copy(), self.e2.copy()
+                e1n[tri] += np.tensordot(dp, self.setup.free_de1, axes=1)
+                e2n[tri] += np.tensordot(dp, self.setup.free_de2, axes=1)
+                c_new += self.lam * self.prior_value(e1n, e2n)
+            if np.isfinite(c_new) and c_new <= cost:
+                self.camera, self.X = cam_new, X_new
+                self.p[free] += dp
+                if self.lam:
+                    self.e1, self.e2 = e1n, e2n
+                else:
+                    self.e1, self.e2 = self.setup.prior.edges(self.p)
+                self.mu = 1e-2
+                return True
+            self.mu *= 10.0
+        return False
 
-        return fun
-
-    def joint_fun(self, camera, p, U):
-        """Residuals and Jacobian with respect to the camera parameters and ``p[U]`` jointly."""
-        B_U = self.B[:, :, U]
-        nc = camera.n_params
-        p_work = p.copy()
-
-        def fun(x):
-            cam = camera.with_params(x[:nc])
-            p_work[U] = x[nc:]
-            X = self.X_at(p_work)
-            r = self.landmark_residuals(cam, X)
-            Jc = cam.jacobian_params(X).reshape(-1, nc)
-            Jx = cam.jacobian_points(X)
-            Jp = np.einsum("nij,njk->nik", Jx, B_U).reshape(-1, len(U))
-            J = np.hstack([Jc, Jp])
-            if self.sq_lambda:
-                rp, Jpp = self.setup.prior.residuals_and_jacobian(p_work, U)
-                r = np.concatenate([r, self.sq_lambda * rp])
-                J = np.vstack([J, np.hstack([np.zeros((rp.size, nc)), self.sq_lambda * Jpp])])
-            return r, J
-
-        return fun
-
-    def camera_fun(self, camera, X):
-        def fun(x):
-            cam = camera.with_params(x)
-            return self.landmark_residuals(cam, X), cam.jacobian_params(X).reshape(-1, camera.n_params)
-
-        return fun
+    # the camera step -----------------------------------------------------------------------
+    def camera_step(self, kind: str) -> None:
+        """Re-estimate the camera from the current ``v̂_I``: the normalised DLT for the
+        projective camera (kept only if it lowers the landmark error), LM steps otherwise."""
+        if kind == "projective":
+            try:
+                new = cams.ProjectiveCamera._trusted(cams.estimate_projective_dlt(self.X, self.f, validate=False))
+            except InputError:
+                return
+            if self.landmark_cost(new) <= self.landmark_cost():
+                self.camera = new
+            return
+        cam = self.camera
+        mu = 1e-3
+        for _ in range(5):
+            x, _Jx, Jc = cam.linearize(self.X)
+            r = (x - self.f).ravel()
+            J = Jc.reshape(r.size, -1)
+            H, g = J.T @ J, J.T @ r
+            step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
+            try:
+                new = cam.with_params(cam.params + step)
+            except InputError:
+                break
+            if self.landmark_cost(new) < float(r @ r):
+                cam, mu = new, mu * 0.1
+            else:
+                mu *= 10.0
+        self.camera = cam
 
 
 # ------------------------------------------------------------------------------------------
-# Camera steps
+# Camera initialisation
 # ------------------------------------------------------------------------------------------
 
 def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
@@ -477,24 +565,6 @@ def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
                              "or a principal point")
         return cams.estimate_pinhole(X, f, focal_length=options.focal_length, principal_point=pp)
     raise ValueError(kind)
-
-
-def _camera_step(kind: str, camera, problem: _Problem, X, f, options: FitOptions):
-    """Re-estimate the camera for the current model points: DLT (then a few geometric
-    Gauss–Newton steps) for the projective camera, LM from the current one for the others."""
-    if kind == "projective":
-        try:
-            new = cams.ProjectiveCamera(cams.estimate_projective_dlt(X, f))
-        except InputError:
-            new = camera
-        x, _ = _lm(problem.camera_fun(new, X), new.params, max_iter=3)
-        new = new.with_params(x / np.linalg.norm(x[8:11]))
-    else:
-        x, _ = _lm(problem.camera_fun(camera, X), camera.params, max_iter=5)
-        new = camera.with_params(x)
-    r_old = problem.landmark_residuals(camera, X)
-    r_new = problem.landmark_residuals(new, X)
-    return new if r_new @ r_new <= r_old @ r_old else camera
 
 
 # ------------------------------------------------------------------------------------------
@@ -519,7 +589,7 @@ def landmark_cost(result: FitResult) -> float:
 
 def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
                   options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
-                  **kwargs) -> FitResult:
+                  initial: FitResult | None = None, fixed_shape=None, **kwargs) -> FitResult:
     """Fit CANDIDE-3 to 2D feature points, minimising Eq. 10 with the chosen method.
 
     Parameters
@@ -535,6 +605,12 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         (e.g. ``method="A6-WP"``, ``lambda_t=1``).
     image_size : (width, height), optional
         Needed for the pinhole camera's default principal point; validated if given.
+    initial : FitResult, optional
+        Warm start (e.g. the previous video frame): its parameters, and its camera when it is
+        of the same kind, are the starting point.
+    fixed_shape : array_like (14,), optional
+        Hold the shape parameters at these values and estimate only pose and action
+        parameters (e.g. a video's shape, once settled).
 
     Returns
     -------
@@ -556,7 +632,11 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         if not (w > 0 and h > 0):
             raise InputError(f"image size must be positive, got {w} x {h}")
     f_all = _check_landmarks(landmarks, scheme)
-    setup = prepare(model, scheme, options)
+    if fixed_shape is not None:
+        fixed_shape = np.asarray(fixed_shape, dtype=float)
+        if fixed_shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(fixed_shape)):
+            raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers")
+    setup = prepare(model, scheme, options, fix_shape=fixed_shape is not None)
     method = setup.method
     kind = options.camera or method.camera
     if method.camera == "linear" and options.camera not in (None, "weak"):
@@ -578,7 +658,22 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     if method.camera == "linear":
         res = _fit_linear(setup, f, options)
     else:
-        res = _fit_camera(setup, f, options, kind, image_size, warns)
+        K = setup.basis.shape[2]
+        p0 = np.zeros(K)
+        init_cam = None
+        if initial is not None:
+            p0[:setup.n_shape] = initial.shape
+            p0[setup.n_shape:] = initial.animation
+            keep = np.zeros(K, dtype=bool)
+            keep[setup.free] = True
+            p0[~keep] = 0.0
+            kinds = {"projective": cams.ProjectiveCamera, "weak": cams.WeakPerspectiveCamera,
+                     "pinhole": cams.PinholeCamera}
+            if isinstance(initial.camera, kinds[kind]):
+                init_cam = initial.camera
+        if fixed_shape is not None:
+            p0[:setup.n_shape] = fixed_shape
+        res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam)
     camera, p, history, iterations, converged, corr = res
     K = p.size
     ks = setup.n_shape
@@ -592,19 +687,13 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         corr_t = corr
     d = proj - f
     mse = float(np.mean(np.sum(d * d, axis=1)))
-    pose_cam = None
-    if isinstance(camera, cams.ProjectiveCamera):
-        try:
-            pose_cam = cams.projective_to_pinhole(camera.P)
-        except Exception:  # noqa: BLE001 - a degenerate matrix has no pose, the fit stands
-            warns.append("the projective camera has no valid pinhole decomposition")
+    g_value, flips, flips_w = setup.prior.measures(p)
     if not converged:
         warns.append(f"stopped after {iterations} iterations without meeting the tolerance")
     del corr_t
     return FitResult(
         method=method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]",
         camera=camera,
-        pose_camera=pose_cam,
         shape=p[:ks].copy(),
         animation=p[ks:].copy(),
         shape_names=model.shape_unit_names,
@@ -619,11 +708,11 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         landmarks=f,
         projected_landmarks=proj,
         landmark_indices=setup.point_indices.copy(),
-        e_flip=e_flip(v_hat, model.vertices, model.triangles),
-        e_flipw=e_flipw(v_hat, model.vertices, model.triangles),
+        e_flip=flips,
+        e_flipw=flips_w,
         mse_px2=mse,
         reprojection_rmse_px=math.sqrt(mse),
-        prior=setup.prior.value(p),
+        prior=g_value,
         cost_history=tuple(history),
         iterations=iterations,
         converged=converged,
@@ -637,58 +726,51 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     )
 
 
-def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, warns):
+def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, warns,
+                p0: np.ndarray, initial_camera=None):
     """Alternating (camera ↔ subsets) or joint (Ahlberg) fit with a real camera."""
     method = setup.method
-    K = setup.basis.shape[2]
-    p = np.zeros(K)
     n = setup.point_indices.size
     corr = _Corr(setup.vertex_indices.copy(), setup.vertex_indices.copy(), np.zeros(n))
-    problem = _Problem(setup, f, options.lambda_t, corr)
-    X = problem.X_at(p)
-    camera = _initial_camera(kind, X, f, options, image_size)
-    dynamic = setup.contour_mode == "dynamic" and setup.contour.any()
+    p = p0.copy()
+    X = corr.points_and_basis(setup, p)[0]
+    camera = initial_camera if initial_camera is not None else _initial_camera(kind, X, f, options, image_size)
+    dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
-        _update_contour(corr, setup, camera, setup.model.vertices, f)
-        problem.refresh(p)
-    history = [problem.cost(camera, p)]
+        _update_contour(corr, setup, camera, setup.model.vertices + setup.basis @ p, f)
+    solver = _Solver(setup, f, options.lambda_t, corr, camera, p)
+    history = [solver.cost()]
     converged = False
     it = 0
     if method.joint:
-        # Ahlberg: everything jointly, then again with the shape parameters fixed
-        ks = setup.n_shape
-        stages = [setup.free, setup.free[setup.free >= ks]]
-        for U in stages:
-            x0 = np.concatenate([camera.params, p[U]])
-            x, _ = _lm(problem.joint_fun(camera, p, U), x0, max_iter=options.max_iterations, tol=options.tol)
-            camera = camera.with_params(x[:camera.n_params])
-            p[U] = x[camera.n_params:]
-            history.append(problem.cost(camera, p))
-            it += 1
-        converged = True
-        return camera, p, history, it, converged, corr
+        # Ahlberg: camera and every parameter jointly, then again with the shape fixed
+        tol = min(options.tol, 1e-6)
+        for b in range(len(setup.blocks)):
+            for _ in range(options.max_iterations):
+                it += 1
+                ok = solver.iterate((setup.block_local[b],), with_camera=True)
+                prev, cost = history[-1], solver.cost()
+                history.append(cost)
+                if not ok or prev - cost <= tol * max(prev, 1e-300):
+                    break
+        return solver.camera, solver.p, history, it, True, corr
+    # with camera_in_blocks the camera is refined (geometric error) inside every subset step,
+    # starting from the DLT; the separate camera step is the paper's alternation
+    separate_camera_step = not options.camera_in_blocks
     for it in range(1, options.max_iterations + 1):
-        camera = _camera_step(kind, camera, problem, problem.X_at(p), f, options)
-        for U in setup.blocks:
-            if options.camera_in_blocks:
-                x0 = np.concatenate([camera.params, p[U]])
-                x, _ = _lm(problem.joint_fun(camera, p, U), x0, max_iter=options.inner_iterations)
-                camera = camera.with_params(x[:camera.n_params])
-                p[U] = x[camera.n_params:]
-            else:
-                x, _ = _lm(problem.block_fun(camera, p, U), p[U], max_iter=options.inner_iterations)
-                p[U] = x
+        if separate_camera_step and not (it == 1 and initial_camera is not None):
+            solver.camera_step(kind)
+        ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks)
         if dynamic:
-            v_hat = setup.model.vertices + setup.basis @ p
-            _update_contour(corr, setup, camera, v_hat, f)
-            problem.refresh(p)
-        cost = problem.cost(camera, p)
+            _update_contour(corr, setup, solver.camera, setup.model.vertices + setup.basis @ solver.p, f)
+            solver.refresh()
+        cost = solver.cost()
         prev = history[-1]
         history.append(cost)
-        if prev - cost <= options.tol * max(prev, 1e-300):
+        if not ok or prev - cost <= options.tol * max(prev, 1e-300):
             converged = True
             break
-    return camera, p, history, it, converged, corr
+    return solver.camera, solver.p, history, it, converged, corr
 
 
 def _fit_linear(setup: FitSetup, f, options: FitOptions):

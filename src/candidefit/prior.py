@@ -126,6 +126,16 @@ class TopologyPrior:
         nrm = np.linalg.norm(c, axis=1, keepdims=True)
         return (c / np.maximum(nrm, 1e-12) - self.n_bar).ravel()
 
+    def measures(self, p: np.ndarray) -> tuple[float, int, float]:
+        """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts)."""
+        e1, e2 = self.edges(p)
+        c = np.cross(e1, e2)
+        nrm = np.linalg.norm(c, axis=1)
+        n = c / np.maximum(nrm, 1e-300)[:, None]
+        d = n - self.n_bar
+        flipped = np.einsum("ij,ij->i", n, self.n_bar) < 0.0
+        return float(np.sum(d * d)), int(flipped.sum()), float(0.5 * nrm[flipped].sum())
+
     def value(self, p: np.ndarray) -> float:
         """``g`` at parameters ``p`` (Eq. 9)."""
         r = self.residuals(p)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -43,8 +44,6 @@ class FitResult:
     camera : object
         The fitted camera (``ProjectiveCamera``, ``PinholeCamera`` or ``WeakPerspectiveCamera``
         from :mod:`candidefit.cameras`); ``camera.project(v)`` maps model vertices to pixels.
-    pose_camera : object or None
-        For a projective camera, the nearest pinhole camera (RQ decomposition): the head pose.
     shape, animation : ndarray
         All 14 shape and 65 animation parameters (zeros for those not estimated).
     shape_names, animation_names : tuple of str
@@ -86,7 +85,6 @@ class FitResult:
 
     method: str
     camera: object
-    pose_camera: object | None
     shape: np.ndarray
     animation: np.ndarray
     shape_names: tuple[str, ...]
@@ -117,6 +115,21 @@ class FitResult:
     warnings: tuple[str, ...] = ()
 
     # --- derived outputs ----------------------------------------------------------------------
+    @cached_property
+    def pose_camera(self):
+        """The pinhole camera that gives the head pose: the camera itself for a pinhole fit,
+        the nearest pinhole camera (RQ decomposition) of a projective one, None otherwise."""
+        from .cameras import PinholeCamera, ProjectiveCamera, projective_to_pinhole
+
+        if isinstance(self.camera, PinholeCamera):
+            return self.camera
+        if isinstance(self.camera, ProjectiveCamera):
+            try:
+                return projective_to_pinhole(self.camera.P)
+            except Exception:  # noqa: BLE001 - a degenerate matrix has no pose
+                return None
+        return None
+
     def shape_dict(self) -> dict[str, float]:
         """Shape parameters by unit name."""
         return {n: float(v) for n, v in zip(self.shape_names, self.shape)}
@@ -144,8 +157,6 @@ class FitResult:
     def to_dict(self) -> dict:
         """The JSON form (plain types only)."""
         cam = self.camera.to_dict()
-        if self.pose_camera is not None:
-            cam["pose"] = self.pose_camera.to_dict()
         d = {
             "method": self.method,
             "camera": cam,
