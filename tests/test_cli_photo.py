@@ -184,3 +184,21 @@ def test_demo_on_one_photo(small_photo, tmp_path):
 def test_demo_without_photos(tmp_path):
     r = Run(["demo", "-o", tmp_path / "demo", "--images", tmp_path])
     assert r.code == 2 and "none of" in r.error_lines[0]
+
+
+def test_track_truncated_video_warns_and_keeps_decoded_frames(small_photo, tmp_path):
+    img = read_image(small_photo)
+    clip = tmp_path / "clip.avi"
+    with VideoOverlayWriter(clip, fps=10) as w:
+        for k in range(6):
+            w.write(np.roll(img, 2 * k, axis=1))
+    cut = tmp_path / "cut.avi"
+    data = clip.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # MJPG frames in AVI: the header survives
+    r = Run(["track", cut, "-o", tmp_path / "out", "--json", "--method", "A6-WP", "--no-video"])
+    assert r.code == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert 1 <= d["frames"] < 6 and d["frames_with_face"] == d["frames"]
+    assert any("truncated" in w for w in d["warnings"])
+    assert sum("candidefit: warning:" in ln and "truncated" in ln for ln in r.stderr.splitlines()) == 1
+    assert (tmp_path / "out" / "cut_track.csv").is_file() and not (tmp_path / "out" / "cut_overlay.mp4").exists()

@@ -258,6 +258,7 @@ def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
     images_dir: Optional[Path] = typer.Option(None, "--images", help="Folder of the demo photos (default ../shared/images)."),
     method: str = MethodOpt,
+    camera: Optional[str] = CameraOpt,
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -270,7 +271,7 @@ def demo(
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
         raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
-    options = _options({"method": method})
+    options = _options({"method": method, "camera": camera})
     m = load_model(model)
     check_output_dir(output)
     detector = DlibDetector()
