@@ -62,6 +62,9 @@ A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
 CONTOUR_MODES = ("fixed", "exclude", "dynamic")
 CAMERAS = ("projective", "pinhole", "weak", "linear")
 LAMBDA_T_DEFAULT = 10.0
+#: Initial Levenberg–Marquardt damping (relative to the diagonal of JᵀJ); divided by 10 after
+#: every accepted step, multiplied by 10 after every rejected one.
+_MU0 = 1e-2
 
 
 @dataclass(frozen=True)
@@ -405,7 +408,7 @@ class _Solver:
         self.corr = corr
         self.camera = camera
         self.p = np.array(p, dtype=float)
-        self.mu = 1e-2
+        self.mu = _MU0
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -511,7 +514,7 @@ class _Solver:
                     self.e1, self.e2 = e1n, e2n
                 else:
                     self.e1, self.e2 = self.setup.prior.edges(self.p)
-                self.mu = 1e-2
+                self.mu = max(self.mu * 0.1, 1e-9)
                 return True
             self.mu *= 10.0
         return False
@@ -756,7 +759,7 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
         return solver.camera, solver.p, history, it, True, corr
     # with camera_in_blocks the camera is refined (geometric error) inside every subset step,
     # starting from the DLT; the separate camera step is the paper's alternation
-    separate_camera_step = not options.camera_in_blocks
+    separate_camera_step = kind == "projective" or not options.camera_in_blocks
     for it in range(1, options.max_iterations + 1):
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
