@@ -21,7 +21,6 @@ from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: 
 from candidefit.mesh import read_mesh  # noqa: E402
 from candidefit.pipeline import (  # noqa: E402
     ExponentialSmoother,
-    _model_with_shape,
     check_output_dir,
     fit_image,
     table_columns,
@@ -206,15 +205,6 @@ def make_clip(shared_dir: Path, path: Path, n: int = 5, blank: int | None = None
             frame = np.full_like(img, 127) if k == blank else np.roll(img, 4 * k, axis=1)
             w.write(frame)
     return path
-
-
-def test_model_with_shape_fixes_the_shape(model):
-    rng = np.random.default_rng(0)
-    s = rng.normal(scale=0.1, size=model.n_shape_units)
-    a = rng.normal(scale=0.1, size=model.n_animation_units)
-    fixed = _model_with_shape(model, s)
-    np.testing.assert_allclose(fixed.deform(np.zeros_like(s), a), model.deform(s, a), atol=1e-12)
-    assert not fixed.S.any()
 
 
 @given(st.floats(0.05, 1.0), st.lists(st.floats(-5, 5), min_size=1, max_size=20))

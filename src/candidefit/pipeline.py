@@ -185,6 +185,8 @@ def fit_image(
     model: CandideModel | None = None,
     options: FitOptions | None = None,
     image_size: tuple[int, int] | None = None,
+    initial: FitResult | None = None,
+    fixed_shape: np.ndarray | None = None,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -208,6 +210,10 @@ def fit_image(
         Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
     image_size : (int, int), optional
         ``(width, height)`` when ``image`` is None.
+    initial : FitResult, optional
+        Warm start of the (largest) face's fit, e.g. the previous video frame's result.
+    fixed_shape : ndarray (14,), optional
+        Hold the shape parameters at these values (see :func:`candidefit.fitting.fit_landmarks`).
 
     Returns
     -------
@@ -270,9 +276,10 @@ def fit_image(
                           {"detection": det_timing.get("detection", timing["detection"]),
                            "landmarks": det_timing.get("landmarks")}))
     faces = []
-    for lm, sch, box, conf, src, t_stage in found:  # one iteration per face
+    for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
         t = time.perf_counter()
-        res = fit_landmarks(lm, scheme=sch, model=model, options=opts, image_size=size)
+        res = fit_landmarks(lm, scheme=sch, model=model, options=opts, image_size=size,
+                            initial=initial if k == 0 else None, fixed_shape=fixed_shape)
         t_fit = time.perf_counter() - t
         timing["fit"] += t_fit
         faces.append(FaceFit(res, lm, sch.name, tuple(float(v) for v in box), conf,
@@ -412,13 +419,6 @@ class ExponentialSmoother:
         self.state = None
 
 
-def _model_with_shape(model: CandideModel, shape: np.ndarray) -> CandideModel:
-    """A model whose neutral mesh is ``v̄ + S·s`` and whose shape units are zero: fitting it
-    estimates no shape parameter (no feature point depends on one), i.e. the shape is fixed."""
-    v = model.vertices + (model.S @ shape).reshape(-1, 3)
-    return replace(model, vertices=v, shape_units=np.zeros_like(model.shape_units))
-
-
 def table_columns(model: CandideModel) -> list[str]:
     """Column names of the per-frame table, in order."""
     return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
@@ -430,7 +430,7 @@ def table_columns(model: CandideModel) -> list[str]:
 
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
               shape: np.ndarray | None = None, animation: np.ndarray | None = None,
-              shape_fixed: bool = False, e_flip_value: int | None = None) -> dict[str, Any]:
+              shape_fixed: bool = False) -> dict[str, Any]:
     """One row of the per-frame table (NaN where no face was found).
 
     ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions).
@@ -449,7 +449,7 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
                yaw_deg=pose.get("yaw"), pitch_deg=pose.get("pitch"), roll_deg=pose.get("roll"),
                tx=t[0], ty=t[1], tz=t[2],
                scale_or_focal=pose.get("scale", pose.get("focal_length")),
-               e_flip=int(r.e_flip if e_flip_value is None else e_flip_value), e_flipw=r.e_flipw,
+               e_flip=int(r.e_flip), e_flipw=r.e_flipw,
                reprojection_rmse_px=r.reprojection_rmse_px)
     s = r.shape if shape is None else shape
     a = r.animation if animation is None else animation
@@ -539,6 +539,7 @@ def track_video(
     options: FitOptions | None = None,
     settle_frames: int = SHAPE_SETTLE_FRAMES,
     share_shape: bool = True,
+    warm_start: bool = True,
     smooth: float | None = None,
     write_video: bool = True,
     progress: bool = False,
@@ -548,9 +549,10 @@ def track_video(
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
 
-    Each frame: the largest detected face is fitted. Once ``settle_frames`` frames have a face,
-    the shape parameters are fixed to the median of their shapes and later frames are fitted
-    with that shape (the first frames keep their own shapes; ``shape_fixed`` marks the rows).
+    Each frame: the largest detected face is fitted, starting from the previous frame's camera
+    and parameters when that frame had a face (``warm_start``). Once ``settle_frames`` frames
+    have a face, the shape parameters are fixed to the median of their shapes and later frames
+    are fitted with that shape (the first frames keep their own; ``shape_fixed`` marks the rows).
     ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
     the table and the overlay (``e_flip`` and the error are those of the unsmoothed fit).
     Frames without a face get a row with ``face_found`` false, and the plain frame in the video.
@@ -566,6 +568,8 @@ def track_video(
         Frames pooled before the shape is fixed.
     share_shape : bool
         Fix the shape after ``settle_frames`` (else every frame estimates its own).
+    warm_start : bool
+        Start each fit from the previous frame's result.
     smooth : float, optional
         Exponential smoothing factor in (0, 1] for the action parameters.
     write_video : bool
@@ -583,12 +587,6 @@ def track_video(
     InputError
         Missing, corrupt or empty video (before anything is written), bad options, an output
         folder that cannot be written.
-
-    Notes
-    -----
-    Warm start (fitting from the previous frame's camera and parameters) needs an initial
-    guess argument of :func:`candidefit.fitting.fit_landmarks`, which it does not have yet;
-    every frame is fitted from scratch.
     """
     from .imaging import VideoOverlayWriter, iter_video_frames
 
@@ -614,7 +612,7 @@ def track_video(
         rows: list[dict] = []
         shapes: list[np.ndarray] = []
         fixed_shape: np.ndarray | None = None
-        fixed_model: CandideModel | None = None
+        previous: FitResult | None = None
         files: dict[str, Any] = {"table": [], "video": None}
         writer = VideoOverlayWriter(out_dir / f"{stem}_overlay.mp4", fps) if write_video else None
         bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
@@ -624,32 +622,25 @@ def track_video(
             for index, t_s, frame in frames:
                 if max_frames is not None and index >= max_frames:
                     break
-                fit_model = fixed_model if fixed_model is not None else model
-                fit = fit_image(frame, detector, model=fit_model, options=opts)
+                fit = fit_image(frame, detector, model=model, options=opts,
+                                initial=previous if warm_start else None, fixed_shape=fixed_shape)
                 face = fit.faces[0] if fit.faces else None
-                shape = animation = None
-                eflip = None
+                previous = face.result if face is not None else None
+                animation = None
                 if face is not None:
-                    r = face.result
-                    if fixed_model is not None:
-                        shape = fixed_shape
-                        from .prior import e_flip
-
-                        eflip = e_flip(r.v_hat, model.vertices, model.triangles)
-                    else:
-                        shapes.append(r.shape.copy())
-                    animation = smoother(r.animation) if smoother is not None else None
+                    if fixed_shape is None:
+                        shapes.append(face.result.shape.copy())
+                    animation = smoother(face.result.animation) if smoother is not None else None
                 elif smoother is not None:
                     smoother.reset()
-                rows.append(frame_row(model, index, t_s, face, shape, animation,
-                                      shape_fixed=fixed_model is not None, e_flip_value=eflip))
+                rows.append(frame_row(model, index, t_s, face, None, animation,
+                                      shape_fixed=fixed_shape is not None))
                 if writer is not None:
                     writer.write(_frame_overlay(frame, face, model, animation))
                 if on_frame is not None:
                     on_frame(index, face)
-                if share_shape and fixed_model is None and len(shapes) >= settle_frames:
+                if share_shape and fixed_shape is None and len(shapes) >= settle_frames:
                     fixed_shape = np.median(np.array(shapes), axis=0)
-                    fixed_model = _model_with_shape(model, fixed_shape)
                 if bar is not None:
                     bar.advance()
         except BaseException as exc:
@@ -675,7 +666,7 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
     if face is None:
         return frame
     r = face.result
-    v = r.v_hat  # already holds a fixed shape (fitted on the model with the shape baked in)
+    v = r.v_hat
     if animation is not None:
         v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
     pts = r.camera.project(v)
