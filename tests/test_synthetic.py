@@ -1,0 +1,113 @@
+"""Tests of the synthetic ground-truth generator (candidefit.synthetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from candidefit.errors import InputError
+from candidefit.landmarks import get_scheme
+from candidefit.prior import e_flip
+from candidefit.synthetic import (SyntheticConfig, fold_free_limits, generate_face, generate_faces,
+                                  max_displacement, noise_floor)
+
+
+@pytest.fixture(scope="module")
+def scheme(model):
+    return get_scheme("ibug68", model)
+
+
+@pytest.fixture(scope="module")
+def faces(model, scheme):
+    return generate_faces(model, scheme, 20, seed=7)
+
+
+def test_max_displacement_of_candide3(model):
+    d_a = max_displacement(model.A, model.n_vertices)
+    d_s = max_displacement(model.S, model.n_vertices)
+    # FAP units move a vertex by 1 model unit per unit value (two diagonal ones by sqrt 2);
+    # the AUVs and shape units by 0.03-0.28 and 0.05-0.2
+    assert np.all((d_a[11:] >= 1.0 - 1e-9) & (d_a[11:] <= np.sqrt(2) + 1e-3))
+    assert 0.03 <= d_a[:11].min() and d_a[:11].max() <= 0.28
+    assert 0.05 - 1e-9 <= d_s.min() and d_s.max() <= 0.2 + 1e-9
+
+
+def test_same_seed_same_faces_and_face_i_independent_of_batch(model, scheme):
+    a = generate_faces(model, scheme, 3, seed=11)
+    b = generate_faces(model, scheme, 5, seed=11)
+    for fa, fb in zip(a, b):
+        np.testing.assert_array_equal(fa.landmarks, fb.landmarks)
+        np.testing.assert_array_equal(fa.v_true, fb.v_true)
+    assert not np.allclose(a[0].shape, a[1].shape)
+    c = generate_faces(model, scheme, 1, seed=12)
+    assert not np.allclose(a[0].shape, c[0].shape)
+
+
+def test_true_meshes_do_not_fold_and_respect_the_ranges(model, faces):
+    cfg = SyntheticConfig()
+    d_s = max_displacement(model.S, model.n_vertices)
+    d_a = max_displacement(model.A, model.n_vertices)
+    for f in faces:
+        assert e_flip(f.v_true, model.vertices, model.triangles) == 0
+        np.testing.assert_allclose(f.v_true, model.deform(f.shape, f.animation), atol=1e-12)
+        assert np.all(np.abs(f.shape) * d_s <= cfg.shape_amplitude + 1e-12)
+        assert np.all(np.abs(f.animation) * d_a <= cfg.animation_amplitude + 1e-12)
+        assert len(f.active_units) == cfg.active_action_units
+        assert set(np.flatnonzero(f.animation)) <= set(f.active_units)
+        assert abs(f.yaw) <= 30 and abs(f.pitch) <= 20 and abs(f.roll) <= 15
+        assert 9.0 <= f.camera.t[2] <= 11.0
+
+
+def test_fold_free_limits_cap_the_fragile_units(model):
+    lim = fold_free_limits(model, "shape", 0.1)
+    assert lim.shape == (14, 2) and np.all((lim >= 0) & (lim <= 0.1))
+    eyes_height = model.shape_unit_index("Eyes, height")
+    assert lim[eyes_height].max() < 0.01  # this unit folds the eye triangles almost at once
+    # each unit alone, at its limit, leaves the mesh unfolded
+    d = max_displacement(model.S, model.n_vertices)
+    for j in range(14):
+        for col, sign in enumerate((1, -1)):
+            s = np.zeros(14)
+            s[j] = sign * lim[j, col] / d[j]
+            assert e_flip(model.deform(s, None), model.vertices, model.triangles) == 0
+
+
+def test_feature_points_are_projected_true_vertices(model, scheme, faces):
+    f = faces[0]
+    idx = scheme.point_indices
+    np.testing.assert_allclose(f.clean_points[idx], f.camera.project(f.v_true[scheme.vertex_indices]))
+    missing = np.setdiff1d(np.arange(scheme.n_points), idx)
+    assert missing.size == 18 and np.all(np.isnan(f.landmarks[missing]))
+    np.testing.assert_array_equal(f.landmarks_at(0.0)[idx], f.clean_points[idx])
+    # faces about 200 px tall in a 640 x 480 image, inside it
+    for g in faces:
+        pts = g.clean_points[idx]
+        assert 80 < np.ptp(pts[:, 1]) < 250
+        assert pts.min() > 0 and pts[:, 0].max() < 640 and pts[:, 1].max() < 480
+
+
+def test_noise_floor_is_two_sigma_squared(scheme, faces):
+    for sigma in (0.0, 1.0, 3.0):
+        floors = [noise_floor(f, scheme, f.landmarks_at(sigma)) for f in faces]
+        # 20 faces x 50 points: the mean of chi2(2)·σ² has sd 2σ²/sqrt(1000) ≈ 0.063σ²
+        assert abs(np.mean(floors) - 2 * sigma ** 2) <= 0.25 * sigma ** 2 + 1e-12
+
+
+def test_all_scheme_has_every_used_vertex(model):
+    sc = get_scheme("all", model)
+    f = generate_face(model, sc, 3)
+    assert f.landmarks.shape == (104, 2) and np.all(np.isfinite(f.landmarks))
+
+
+@pytest.mark.parametrize("field,value", [("noise_px", -1.0), ("shape_amplitude", float("nan")),
+                                         ("distance_range", (0.0, 5.0)), ("focal_length", 0.0),
+                                         ("active_action_units", -2)])
+def test_bad_ranges_refused(model, scheme, field, value):
+    with pytest.raises(InputError, match=field.split("_")[0] if field != "noise_px" else "noise"):
+        generate_face(model, scheme, 0, SyntheticConfig(**{field: value}))
+
+
+def test_impossible_ranges_refused_not_looped_forever(model, scheme):
+    cfg = SyntheticConfig(active_action_units=None, animation_amplitude=0.2, max_resample=2)
+    with pytest.raises(InputError, match="fold-free"):
+        generate_face(model, scheme, 0, cfg)
