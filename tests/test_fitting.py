@@ -143,7 +143,7 @@ def test_subsets_are_used_only_by_subset_methods(model):
 def test_result_mesh_outputs(model, face):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
-    r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE)
+    r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE, contour="fixed")
     x = r.projected_vertices()
     assert x.shape == (model.n_vertices, 2)
     assert np.allclose(x[scheme.vertex_indices], r.projected_landmarks, atol=1e-9)

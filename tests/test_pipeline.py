@@ -69,12 +69,7 @@ def test_fit_to_annotation_rms_under_5_percent_of_iod(annotated_fits, stem):
     assert rms / inter_ocular_distance(ref) < 0.05
 
 
-@pytest.mark.parametrize("stem", [
-    "einstein",
-    pytest.param("image_0010", marks=pytest.mark.xfail(
-        reason="estimator (fitting.py, the lead's) leaves 2 flipped triangles on image_0010 at the "
-               "default lambda_t=10; 0 at lambda_t=30", strict=False)),
-])
+@pytest.mark.parametrize("stem", ["einstein", "image_0010"])
 def test_fit_to_annotation_has_no_flipped_triangle(annotated_fits, stem):
     assert annotated_fits[stem][0].faces[0].result.e_flip == 0
 

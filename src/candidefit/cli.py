@@ -59,6 +59,108 @@ def info(model: Optional[Path] = ModelOpt, json_out: bool = JsonOpt):
                                                           summary["animation_unit_fap_units"])))
 
 
+@app.command()
+def subsets(
+    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68, ibug49, all, or a CSV file (point,vertex)."),
+    lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
+    full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S instead of the rows of the feature-point vertices."),
+    model: Optional[Path] = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
+    from .landmarks import get_scheme
+    from .model import load_model
+    from .subsets import LAMBDA_C_DEFAULT, split_parameters
+
+    lc = LAMBDA_C_DEFAULT if lambda_c is None else lambda_c
+    if not 0.0 < lc <= 1.0:
+        raise InputError(f"--lambda-c must be in (0, 1], got {lc}")
+    m = load_model(model)
+    scheme = get_scheme(landmarks, m)
+    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full)
+    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full)
+    out = {
+        "landmarks": scheme.name,
+        "feature_points": int(len(scheme.vertex_indices)),
+        "lambda_c": lc,
+        "correlation": "full" if full else "restricted",
+        "estimable_animation_units": len(a.estimable),
+        "estimable_shape_units": len(s.estimable),
+        "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
+        "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
+        "animation_subsets": a.subset_names(),
+        "shape_subsets": s.subset_names(),
+    }
+    if json_out:
+        _print_json(out)
+        return
+    typer.echo(f"scheme {scheme.name}: {out['feature_points']} feature points with vertices; "
+               f"lambda_c = {lc} ({out['correlation']} correlation)")
+    typer.echo(f"estimable: {out['estimable_animation_units']} of {m.n_animation_units} animation units, "
+               f"{out['estimable_shape_units']} of {m.n_shape_units} shape units")
+    if out["non_estimable_animation_units"]:
+        typer.echo("not estimable (animation): " + "; ".join(out["non_estimable_animation_units"]))
+    if out["non_estimable_shape_units"]:
+        typer.echo("not estimable (shape): " + "; ".join(out["non_estimable_shape_units"]))
+    for label, subs in (("shape", out["shape_subsets"]), ("animation", out["animation_subsets"])):
+        for k, U in enumerate(subs):
+            typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
+
+
+@app.command()
+def bench(
+    faces: int = typer.Option(50, "--faces", help="Number of seeded synthetic 68-point faces."),
+    seed: int = typer.Option(0, "--seed"),
+    method: Optional[list[str]] = typer.Option(None, "--method", help="Only these methods (repeatable)."),
+    repeat: int = typer.Option(3, "--repeat", help="Time each fit this many times and keep the fastest."),
+    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos fit_shape_and_pose (needs eos-py)."),
+    model: Optional[Path] = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Median time per fit of every method on a fixed, seeded set of synthetic faces (one thread)."""
+    from .bench import run_benchmark, run_eos_benchmark
+    from .fitting import get_method
+    from .model import load_model
+
+    if faces < 1 or repeat < 1:
+        raise InputError("--faces and --repeat must be at least 1")
+    methods = [get_method(m_).name for m_ in method] if method else None
+    m = load_model(model)
+    out = run_benchmark(m, faces, seed, methods, repeat)
+    if eos_bench:
+        eos_dir = Path(__file__).resolve().parents[2].parent / "shared" / "eos-sfm"
+        out["eos"] = run_eos_benchmark(m, eos_dir, faces, seed)
+        if out["eos"] is None:
+            typer.echo("candidefit: warning: eos-py is not installed; skipping the eos comparison", err=True)
+    if json_out:
+        _print_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"median time per fit, {faces} synthetic iBUG-68 faces, 1 thread")
+    for col in ("method", "ms median", "ms p90", "mse px²", "e_flip"):
+        t.add_column(col, justify="right" if col != "method" else "left")
+    for name, d in out["methods"].items():
+        t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+    if out.get("eos"):
+        t.add_row("eos fit_shape_and_pose", f"{out['eos']['ms_median']:.2f}", "", "", "")
+    Console().print(t)
+
+
+def _register_commands() -> None:
+    from .cli_evaluate import evaluate
+    from .cli_photo import demo, fit, track
+
+    app.command()(fit)
+    app.command()(track)
+    app.command()(demo)
+    app.command()(evaluate)
+
+
+_register_commands()
+
+
 @model_app.command("install")
 def model_install(file: Path = typer.Argument(..., help="The .wfm file to validate and install.")):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory."""
@@ -81,7 +183,7 @@ def model_path(model: Optional[Path] = ModelOpt):
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the Typer app, turning candidefit errors into one line and exit 2."""
     try:
-        app(args=argv, standalone_mode=False)
+        rc = app(args=argv, standalone_mode=False)
     except InputError as exc:
         typer.echo(f"candidefit: error: {exc}", err=True)
         return 2
@@ -93,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         typer.echo("candidefit: aborted", err=True)
         return 130
+    except KeyboardInterrupt:
+        typer.echo("candidefit: interrupted", err=True)
+        return 130
     except Exception as exc:  # click usage errors
         import click
 
@@ -102,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, click.exceptions.Exit):
             return exc.exit_code
         raise
-    return 0
+    return rc if isinstance(rc, int) else 0
 
 
 def _entry() -> None:  # pragma: no cover

@@ -38,7 +38,7 @@ LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (d
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
 CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
 FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
-ContourOpt = typer.Option("fixed", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
+ContourOpt = typer.Option("dynamic", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
 UpsampleOpt = typer.Option(None, "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).")
 CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
 

@@ -62,6 +62,9 @@ A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
 CONTOUR_MODES = ("fixed", "exclude", "dynamic")
 CAMERAS = ("projective", "pinhole", "weak", "linear")
 LAMBDA_T_DEFAULT = 10.0
+#: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
+#: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
+REFERENCE_RADIUS_PX = 50.0
 #: Initial Levenberg–Marquardt damping (relative to the diagonal of JᵀJ); divided by 10 after
 #: every accepted step, multiplied by 10 after every rejected one.
 _MU0 = 1e-2
@@ -151,6 +154,11 @@ class FitOptions:
         Stop when the cost decreases by less than ``tol`` times its value.
     inner_iterations : int
         Gauss–Newton steps per subset and outer iteration.
+    scale_invariant : bool
+        Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
+        whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
+        paper's MUCT faces); for a face of radius ρ the weight used is ``λ_t·(ρ/50)²``
+        (:func:`effective_lambda`). With False, ``λ_t`` weighs pixels² directly, as in Eq. 10.
     camera_in_blocks : bool
         Refine the camera together with every subset (default). With False the camera is only
         re-estimated in its own step (the DLT for the projective camera), as in the paper; the
@@ -162,13 +170,14 @@ class FitOptions:
     lambda_t: float = LAMBDA_T_DEFAULT
     lambda_c: float = LAMBDA_C_DEFAULT
     correlation: str = "restricted"
-    contour: str = "fixed"
+    contour: str = "dynamic"
     focal_length: float | None = None
     principal_point: tuple[float, float] | None = None
     max_iterations: int = 100
     tol: float = 1e-2
     inner_iterations: int = 1
     camera_in_blocks: bool = True
+    scale_invariant: bool = True
 
     def validated(self) -> "FitOptions":
         m = get_method(self.method)
@@ -584,6 +593,20 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     return f_all
 
 
+def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = True) -> float:
+    """The prior weight used for feature points ``f`` (M, 2): ``λ_t·(ρ/ρ_ref)²``.
+
+    Dividing Eq. 10 by ``(ρ/ρ_ref)²`` expresses the landmark term in pixels of the reference
+    face (RMS radius ``ρ_ref`` = :data:`REFERENCE_RADIUS_PX`), so the same ``λ_t`` means the
+    same trade-off for a face 40 px or 400 px wide; the minimiser is that of
+    ``Σ‖v′ − f‖² + λ_t·(ρ/ρ_ref)²·g``.
+    """
+    if not scale_invariant:
+        return float(lambda_t)
+    rho2 = float(np.mean(np.sum((f - f.mean(axis=0)) ** 2, axis=1)))
+    return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
+
+
 def landmark_cost(result: FitResult) -> float:
     """``Σ‖v′_I − f‖²`` of a result (the data term of Eq. 10), pixels²."""
     d = result.projected_landmarks - result.landmarks
@@ -657,9 +680,15 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     if np.any(spread <= 1e-9 * max(1.0, float(np.abs(f).max()))):
         raise InputError("all feature points lie on one line; no camera can be estimated")
 
+    # the face size for the scale-invariant prior weight: every given (finite) feature point
+    given = f_all[np.all(np.isfinite(f_all), axis=1)]
+    lambda_eff = effective_lambda(given, options.lambda_t, options.scale_invariant) if method.prior else 0.0
     warns: list[str] = []
     if method.camera == "linear":
-        res = _fit_linear(setup, f, options)
+        p0 = np.zeros(setup.basis.shape[2])
+        if fixed_shape is not None:
+            p0[:setup.n_shape] = fixed_shape
+        res = _fit_linear(setup, f, options, p0)
     else:
         K = setup.basis.shape[2]
         p0 = np.zeros(K)
@@ -676,24 +705,22 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
                 init_cam = initial.camera
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
-        res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam)
+        res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam, lambda_eff)
     camera, p, history, iterations, converged, corr = res
     K = p.size
     ks = setup.n_shape
     v_hat = model.vertices + (setup.basis @ p)
     if method.camera == "linear":
         proj = corr  # the linear model's own 2D prediction
-        corr_t = None
+        X = v_hat[setup.vertex_indices]
     else:
         X = _Corr.points_and_basis(corr, setup, p)[0]
         proj = camera.project(X)
-        corr_t = corr
     d = proj - f
     mse = float(np.mean(np.sum(d * d, axis=1)))
     g_value, flips, flips_w = setup.prior.measures(p)
     if not converged:
         warns.append(f"stopped after {iterations} iterations without meeting the tolerance")
-    del corr_t
     return FitResult(
         method=method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]",
         camera=camera,
@@ -721,16 +748,20 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         converged=converged,
         time_s=time.perf_counter() - t_start,
         lambda_t=options.lambda_t if method.prior else 0.0,
+        lambda_t_effective=lambda_eff,
         lambda_c=options.lambda_c,
         v_hat=v_hat,
         triangles=model.triangles,
         contour=options.contour,
         warnings=tuple(warns),
+        model_points=X,
+        image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
+        focal_length=options.focal_length,
     )
 
 
 def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, warns,
-                p0: np.ndarray, initial_camera=None):
+                p0: np.ndarray, initial_camera=None, lambda_eff: float = 0.0):
     """Alternating (camera ↔ subsets) or joint (Ahlberg) fit with a real camera."""
     method = setup.method
     n = setup.point_indices.size
@@ -741,7 +772,7 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, setup.model.vertices + setup.basis @ p, f)
-    solver = _Solver(setup, f, options.lambda_t, corr, camera, p)
+    solver = _Solver(setup, f, lambda_eff, corr, camera, p)
     history = [solver.cost()]
     converged = False
     it = 0
@@ -776,7 +807,7 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     return solver.camera, solver.p, history, it, converged, corr
 
 
-def _fit_linear(setup: FitSetup, f, options: FitOptions):
+def _fit_linear(setup: FitSetup, f, options: FitOptions, p0: np.ndarray):
     """Ahlberg's Eq. 5: ``ṽ = Q̃·v̄ + D·v̄ + S·s + A·a + u`` in normalised image coordinates,
     orthographic (z dropped); one linear least-squares solve of everything, then one with the
     shape fixed. Returns the 2D prediction in pixels in place of the correspondences."""
@@ -798,7 +829,7 @@ def _fit_linear(setup: FitSetup, f, options: FitOptions):
     scl = np.stack([np.stack([V[:, 0], zeros], 1), np.stack([zeros, V[:, 1]], 1)], 1)
     trn = np.broadcast_to(np.eye(2), (len(vi), 2, 2))
     G = np.concatenate([rot, scl, trn], axis=2)  # (n, 2, 7)
-    p = np.zeros(K)
+    p = p0.copy()
     gl = np.zeros(7)
     history = []
     for U in (setup.free, setup.free[setup.free >= ks]):

@@ -77,10 +77,19 @@ class FitResult:
     time_s : float
         Wall time of the fit.
     lambda_t, lambda_c : float
+    lambda_t_effective : float
+        The prior weight actually used (``λ_t`` scaled to the face size, see
+        :func:`candidefit.fitting.effective_lambda`).
     warnings : tuple of str
     v_hat : ndarray (N, 3)
         Deformed model ``v̂ = v̄ + S·s + A·a`` (model coordinates).
     triangles : ndarray (T, 3)
+    model_points : ndarray (M, 3)
+        The fitted model points of the feature points (vertices, or points on outline edges for
+        dynamic contour points), model coordinates.
+    image_size : (int, int) or None
+    focal_length : float or None
+        The focal length the user gave, if any (pixels).
     """
 
     method: str
@@ -109,26 +118,49 @@ class FitResult:
     time_s: float
     lambda_t: float
     lambda_c: float
+    lambda_t_effective: float
     v_hat: np.ndarray = field(repr=False)
     triangles: np.ndarray = field(repr=False)
     contour: str = "fixed"
     warnings: tuple[str, ...] = ()
+    model_points: np.ndarray | None = field(default=None, repr=False)
+    image_size: tuple[int, int] | None = None
+    focal_length: float | None = None
 
     # --- derived outputs ----------------------------------------------------------------------
     @cached_property
     def pose_camera(self):
-        """The pinhole camera that gives the head pose: the camera itself for a pinhole fit,
-        the nearest pinhole camera (RQ decomposition) of a projective one, None otherwise."""
-        from .cameras import PinholeCamera, ProjectiveCamera, projective_to_pinhole
+        """The calibrated pinhole camera that gives the head pose.
+
+        For a pinhole fit, the camera itself. Otherwise a rigid pinhole pose fitted to the fitted
+        model points and the feature points (:func:`candidefit.cameras.estimate_pinhole`), with
+        the given focal length, or ``max(width, height)`` of the image when none was given
+        (about a 53° field of view), and the principal point at the image centre. A general
+        projective camera's own RQ decomposition is no head pose: its 11 degrees of freedom
+        absorb shape and can mirror depth (it is still in ``camera`` of :meth:`to_dict`).
+        None when no pose can be found.
+        """
+        from .cameras import PinholeCamera, estimate_pinhole
 
         if isinstance(self.camera, PinholeCamera):
             return self.camera
-        if isinstance(self.camera, ProjectiveCamera):
-            try:
-                return projective_to_pinhole(self.camera.P)
-            except Exception:  # noqa: BLE001 - a degenerate matrix has no pose
-                return None
-        return None
+        if self.image_size is not None:
+            w, h = self.image_size
+            pp = ((w - 1) / 2.0, (h - 1) / 2.0)
+            f = self.focal_length or float(max(w, h))
+        else:  # no image: assume a face that fills about a quarter of the frame, centred
+            pp = tuple(self.landmarks.mean(axis=0))
+            f = self.focal_length or 4.0 * float(np.ptp(self.landmarks, axis=0).max())
+        try:
+            return estimate_pinhole(self.model_points, self.landmarks, focal_length=f, principal_point=pp)
+        except Exception:  # noqa: BLE001 - a degenerate configuration has no pose; the fit stands
+            return None
+
+    def pose_dict(self) -> dict | None:
+        """Head pose of :attr:`pose_camera` (yaw/pitch/roll degrees, rotation, translation,
+        focal length), or None."""
+        cam = self.pose_camera
+        return None if cam is None else cam.pose_dict()
 
     def shape_dict(self) -> dict[str, float]:
         """Shape parameters by unit name."""
@@ -157,9 +189,11 @@ class FitResult:
     def to_dict(self) -> dict:
         """The JSON form (plain types only)."""
         cam = self.camera.to_dict()
+        pose = self.pose_dict()
         d = {
             "method": self.method,
             "camera": cam,
+            "pose": pose,
             "shape": self.shape_dict(),
             "animation": self.animation_dict(),
             "estimable": {
@@ -185,6 +219,7 @@ class FitResult:
             "converged": bool(self.converged),
             "time_s": float(self.time_s),
             "lambda_t": float(self.lambda_t),
+            "lambda_t_effective": float(self.lambda_t_effective),
             "lambda_c": float(self.lambda_c),
             "contour": self.contour,
             "warnings": list(self.warnings),

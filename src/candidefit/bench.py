@@ -1,0 +1,125 @@
+"""Speed benchmark: median time per fit of a fixed, seeded set of synthetic 68-point faces.
+
+``candidefit bench`` runs every method of :data:`candidefit.fitting.METHODS` on the same faces,
+one BLAS thread, after one warm-up fit per method (precomputation is cached per model and
+scheme, as in any real use), and reports the median wall time per fit. Optionally the eos
+library's ``fit_shape_and_pose`` (``pip install eos-py``) runs on the same 68 landmarks for scale.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import cameras as cams
+from .fitting import METHODS, fit_landmarks
+from .landmarks import get_scheme
+from .model import CandideModel
+from .prior import e_flip
+
+__all__ = ["benchmark_faces", "run_benchmark", "run_eos_benchmark"]
+
+PROPOSED = "DLT-S-lambda"
+REFERENCE = "A6-WP"
+
+
+def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: float = 1.0):
+    """``n`` seeded synthetic faces: iBUG-68 landmarks (68, 2) of unfolded random expressions.
+
+    Each face has all 14 shape units and 6 random action units active (each unit's value scaled
+    by its largest vertex displacement: at most 0.05 model units for shape, 0.08 for action
+    units), a random pose (|yaw| ≤ 30°, |pitch| ≤ 20°, |roll| ≤ 15°), a 1000 px pinhole camera
+    at distance 10 (faces about 200 px tall in 640 x 480) and Gaussian pixel noise.
+    """
+    rng = np.random.default_rng(seed)
+    scheme = get_scheme("ibug68", model)
+    nv = model.n_vertices
+    mxa = np.linalg.norm(model.A.reshape(nv, 3, -1), axis=1).max(0)
+    mxs = np.linalg.norm(model.S.reshape(nv, 3, -1), axis=1).max(0)
+    faces = []
+    while len(faces) < n:
+        s = rng.uniform(-1, 1, model.n_shape_units) * 0.05 / mxs
+        a = np.zeros(model.n_animation_units)
+        k = rng.choice(model.n_animation_units, 6, replace=False)
+        a[k] = rng.uniform(-1, 1, 6) * 0.08 / mxa[k]
+        v = model.deform(s, a)
+        if e_flip(v, model.vertices, model.triangles):
+            continue
+        pose = rng.uniform(-1, 1, 3) * np.array([30.0, 20.0, 15.0])
+        cam = cams.PinholeCamera.for_image(cams.axis_angle_from_euler(*pose), [0, 0, 10.0], 1000.0, 640, 480)
+        f = np.full((scheme.n_points, 2), np.nan)
+        f[scheme.point_indices] = cam.project(v)[scheme.vertex_indices]
+        f += rng.normal(0, noise_px, f.shape)
+        faces.append(f)
+    return scheme, faces
+
+
+def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
+                  progress=None) -> dict:
+    """Median time per fit (ms) of each method on :func:`benchmark_faces`.
+
+    Returns
+    -------
+    dict
+        ``faces``, ``seed``, ``methods`` (name → ``{"ms_median", "ms_p90", "mse_px2_mean",
+        "e_flip_mean"}``), ``proposed_ms_median`` (DLT-S-lambda), ``reference_ms_median`` (A6-WP).
+    """
+    from threadpoolctl import threadpool_limits
+
+    scheme, faces = benchmark_faces(model, n, seed)
+    methods = list(methods or METHODS)
+    out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "methods": {}}
+    with threadpool_limits(limits=1):
+        for name in methods:
+            fit_landmarks(faces[0], scheme, model, method=name, image_size=(640, 480))  # warm-up
+            times, mses, flips = [], [], []
+            for f in faces:
+                best = float("inf")
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    r = fit_landmarks(f, scheme, model, method=name, image_size=(640, 480))
+                    best = min(best, time.perf_counter() - t0)
+                times.append(best * 1000.0)
+                mses.append(r.mse_px2)
+                flips.append(r.e_flip)
+            times.sort()
+            out["methods"][name] = {
+                "ms_median": statistics.median(times),
+                "ms_p90": times[min(len(times) - 1, int(0.9 * len(times)))],
+                "mse_px2_mean": float(np.mean(mses)),
+                "e_flip_mean": float(np.mean(flips)),
+            }
+            if progress is not None:
+                progress(name)
+    if PROPOSED in out["methods"]:
+        out["proposed_ms_median"] = out["methods"][PROPOSED]["ms_median"]
+    if REFERENCE in out["methods"]:
+        out["reference_ms_median"] = out["methods"][REFERENCE]["ms_median"]
+    return out
+
+
+def run_eos_benchmark(model: CandideModel, eos_dir: Path, n: int = 50, seed: int = 0) -> dict | None:
+    """Median time of eos's ``fit_shape_and_pose`` on the same landmarks, or None without eos-py."""
+    try:
+        import eos  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    scheme, faces = benchmark_faces(model, n, seed)
+    mm = eos.morphablemodel.load_model(str(eos_dir / "sfm_shape_3448.bin"))
+    blend = eos.morphablemodel.load_blendshapes(str(eos_dir / "expression_blendshapes_3448.bin"))
+    morph = eos.morphablemodel.MorphableModel(mm.get_shape_model(), blend, color_model=eos.morphablemodel.PcaModel(),
+                                              vertex_definitions=None, texture_coordinates=mm.get_texture_coordinates())
+    mapper = eos.core.LandmarkMapper(str(eos_dir / "ibug_to_sfm.txt"))
+    edges = eos.morphablemodel.load_edge_topology(str(eos_dir / "sfm_3448_edge_topology.json"))
+    contour = eos.fitting.ContourLandmarks.load(str(eos_dir / "ibug_to_sfm.txt"))
+    model_contour = eos.fitting.ModelContour.load(str(eos_dir / "sfm_model_contours.json"))
+    times = []
+    for f in faces:
+        lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
+        t0 = time.perf_counter()
+        eos.fitting.fit_shape_and_pose(morph, lms, mapper, 640, 480, edges, contour, model_contour)
+        times.append((time.perf_counter() - t0) * 1000.0)
+    return {"ms_median": statistics.median(times), "faces": n}
