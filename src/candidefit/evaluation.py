@@ -336,6 +336,8 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
                     lambda_c=c.lambda_c, noise_px=c.noise_px)
         landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
         kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
+        if synthetic:  # synthetic jaw points are the fixed contour vertices, projected
+            kw["contour"] = "fixed"
         t0 = time.perf_counter()
         try:
             res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,
