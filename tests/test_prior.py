@@ -59,7 +59,8 @@ def test_solver_prior_jacobian_matches_finite_differences(model):
     nrm = np.linalg.norm(c, axis=1)
     n = c / nrm[:, None]
     Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
-    J = (-Pn @ _skew(e2) @ setup.free_de1_t + Pn @ _skew(e1) @ setup.free_de2_t).reshape(-1, setup.free.size)
+    de1_t, de2_t = setup.free_de12_t[:, :3], setup.free_de12_t[:, 3:]
+    J = (-Pn @ _skew(e2) @ de1_t + Pn @ _skew(e1) @ de2_t).reshape(-1, setup.free.size)
     full = setup.prior.residuals_and_jacobian(p, setup.free)[1]
     rows = (3 * tri[:, None] + np.arange(3)).ravel()
     assert np.allclose(J, full[rows], atol=1e-12)

@@ -174,9 +174,10 @@ class FitOptions:
     focal_length: float | None = None
     principal_point: tuple[float, float] | None = None
     max_iterations: int = 100
-    tol: float = 1e-2
+    tol: float = 3e-2
     inner_iterations: int = 1
     camera_in_blocks: bool = True
+    sweeps: int = 1
     scale_invariant: bool = True
 
     def validated(self) -> "FitOptions":
@@ -239,8 +240,8 @@ class FitSetup:
     free_triangles: np.ndarray | None = None
     free_de1: np.ndarray | None = None
     free_de2: np.ndarray | None = None
-    free_de1_t: np.ndarray | None = None
-    free_de2_t: np.ndarray | None = None
+    contour_candidates: tuple | None = None
+    free_de12_t: np.ndarray | None = None
 
     @property
     def n_shape(self) -> int:
@@ -315,14 +316,16 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     prior = TopologyPrior.from_basis(model.vertices, model.triangles, basis_mat)
     moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
     tri_free = np.flatnonzero(moved)
+    outline = _outline_edges(model)
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
-                     contour, options.contour, _outline_edges(model),
+                     contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
+                     contour_candidates=_contour_candidates(model, outline, vi, contour),
                      free_triangles=tri_free,
                      free_de1=np.ascontiguousarray(prior.de1[free][:, tri_free]),
                      free_de2=np.ascontiguousarray(prior.de2[free][:, tri_free]),
-                     free_de1_t=np.ascontiguousarray(prior.de1[free][:, tri_free].transpose(1, 2, 0)),
-                     free_de2_t=np.ascontiguousarray(prior.de2[free][:, tri_free].transpose(1, 2, 0)))
+                     free_de12_t=np.ascontiguousarray(np.concatenate(
+                         [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
     if len(_SETUP_CACHE) > 64:
         _SETUP_CACHE.clear()
     _SETUP_CACHE[key] = setup
@@ -357,24 +360,35 @@ def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
     return np.sum((near - q[:, None, :]) ** 2, axis=2), t
 
 
-def _update_contour(corr: _Corr, setup: FitSetup, camera, v_hat: np.ndarray, f: np.ndarray) -> None:
+def _contour_candidates(model: CandideModel, outline_edges: np.ndarray, vertex_indices: np.ndarray,
+                        contour: np.ndarray):
+    """Static part of the dynamic contour: the outline vertices, the edges in their numbering,
+    and which edges each contour point may slide on (those on its side of the face; the chin
+    point, near x = 0, may use all)."""
+    ov, local = np.unique(outline_edges, return_inverse=True)
+    idx = np.flatnonzero(contour)
+    side_v = model.vertices[vertex_indices[idx], 0]
+    edge_x = model.vertices[outline_edges].mean(axis=1)[:, 0]
+    allowed = (np.sign(side_v)[:, None] * edge_x[None, :] >= -0.05) | (np.abs(side_v)[:, None] < 0.05)
+    return idx, ov, local.reshape(-1, 2), allowed
+
+
+def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Dynamic contour: match each jaw-line point to the nearest point of the projected outline
-    (point-to-segment over the outline edges on its side of the face), as eos does."""
-    idx = np.flatnonzero(setup.contour)
+    (point-to-segment over the outline edges on its side of the face), as eos does.
+
+    Returns the indices of the correspondences that were updated."""
+    idx, ov, E, allowed = setup.contour_candidates
     if idx.size == 0:
-        return
-    E = setup.outline_edges
-    x2 = camera.project(v_hat)
-    a, b = x2[E[:, 0]], x2[E[:, 1]]
-    d2, t = _point_to_segments(f[idx], a, b)
-    side_v = setup.model.vertices[setup.vertex_indices[idx], 0]
-    edge_x = setup.model.vertices[E].mean(axis=1)[:, 0]
-    same_side = (np.sign(side_v)[:, None] * edge_x[None, :] >= -0.05) | (np.abs(side_v)[:, None] < 0.05)
-    d2 = np.where(same_side, d2, np.inf)
+        return idx
+    x2 = camera.project(setup.model.vertices[ov] + setup.basis[ov] @ p)
+    d2, t = _point_to_segments(f[idx], x2[E[:, 0]], x2[E[:, 1]])
+    d2 = np.where(allowed, d2, np.inf)
     best = np.argmin(d2, axis=1)
-    corr.i0[idx] = E[best, 0]
-    corr.i1[idx] = E[best, 1]
+    corr.i0[idx] = ov[E[best, 0]]
+    corr.i1[idx] = ov[E[best, 1]]
     corr.t[idx] = t[np.arange(idx.size), best]
+    return idx
 
 
 # ------------------------------------------------------------------------------------------
@@ -418,6 +432,7 @@ class _Solver:
         self.camera = camera
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
+        self.sweeps = 1
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -426,6 +441,14 @@ class _Solver:
         self.X, self.B = self.corr.points_and_basis(self.setup, self.p)
         self.B_free = np.ascontiguousarray(self.B[:, :, self.setup.free])
         self.e1, self.e2 = self.setup.prior.edges(self.p)
+
+    def refresh_rows(self, rows: np.ndarray) -> None:
+        """Recompute the model points and basis of the correspondences ``rows`` (after the
+        dynamic contour moved them); the parameters and edges are unchanged."""
+        sub = _Corr(self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows])
+        X, B = sub.points_and_basis(self.setup, self.p)
+        self.X[rows], self.B[rows] = X, B
+        self.B_free[rows] = B[:, :, self.setup.free]
 
     def landmark_cost(self, camera=None, X=None) -> float:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
@@ -463,9 +486,10 @@ class _Solver:
             n = c / nrm[:, None]
             rp = (n - setup.prior.n_bar[tri]).ravel()
             Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
-            M1 = -Pn @ _skew(e2)
-            M2 = Pn @ _skew(e1)
-            Jpr = (M1 @ setup.free_de1_t + M2 @ setup.free_de2_t).reshape(-1, setup.free.size)  # (3T_f, F)
+            K = np.empty((tri.size, 3, 6))  # [−[e2]ₓ | [e1]ₓ]
+            K[:, :, :3] = -_skew(e2)
+            K[:, :, 3:] = _skew(e1)
+            Jpr = ((Pn @ K) @ setup.free_de12_t).reshape(-1, setup.free.size)  # (3T_f, F)
             nc = J.shape[1] - Jp.shape[1]
             H[nc:, nc:] += self.lam * (Jpr.T @ Jpr)
             g[nc:] += self.lam * (rp @ Jpr)
@@ -488,7 +512,7 @@ class _Solver:
         for _try in range(8):
             delta = np.zeros(H.shape[0])
             gc = g.copy()
-            for c, damp in zip(cols, damps):
+            for c, damp in [cd for _ in range(self.sweeps) for cd in zip(cols, damps)]:
                 Hb = H[c[:, None], c]
                 Hb.flat[::c.size + 1] += self.mu * damp + floor
                 try:
@@ -771,8 +795,9 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     camera = initial_camera if initial_camera is not None else _initial_camera(kind, X, f, options, image_size)
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
-        _update_contour(corr, setup, camera, setup.model.vertices + setup.basis @ p, f)
+        _update_contour(corr, setup, camera, p, f)
     solver = _Solver(setup, f, lambda_eff, corr, camera, p)
+    solver.sweeps = options.sweeps
     history = [solver.cost()]
     converged = False
     it = 0
@@ -788,16 +813,15 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
                 if not ok or prev - cost <= tol * max(prev, 1e-300):
                     break
         return solver.camera, solver.p, history, it, True, corr
-    # with camera_in_blocks the camera is refined (geometric error) inside every subset step,
-    # starting from the DLT; the separate camera step is the paper's alternation
-    separate_camera_step = kind == "projective" or not options.camera_in_blocks
+    # with camera_in_blocks the camera is refined (geometric error, Gauss–Newton) inside every
+    # subset step, starting from the DLT; the separate camera step is the paper's alternation
+    separate_camera_step = not options.camera_in_blocks
     for it in range(1, options.max_iterations + 1):
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
         ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks)
         if dynamic:
-            _update_contour(corr, setup, solver.camera, setup.model.vertices + setup.basis @ solver.p, f)
-            solver.refresh()
+            solver.refresh_rows(_update_contour(corr, setup, solver.camera, solver.p, f))
         cost = solver.cost()
         prev = history[-1]
         history.append(cost)
