@@ -238,8 +238,6 @@ class FitSetup:
     outline_edges: np.ndarray
     block_local: tuple[np.ndarray, ...] = ()
     free_triangles: np.ndarray | None = None
-    free_de1: np.ndarray | None = None
-    free_de2: np.ndarray | None = None
     contour_candidates: tuple | None = None
     free_de12_t: np.ndarray | None = None
 
@@ -322,8 +320,6 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
                      contour_candidates=_contour_candidates(model, outline, vi, contour),
                      free_triangles=tri_free,
-                     free_de1=np.ascontiguousarray(prior.de1[free][:, tri_free]),
-                     free_de2=np.ascontiguousarray(prior.de2[free][:, tri_free]),
                      free_de12_t=np.ascontiguousarray(np.concatenate(
                          [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
     if len(_SETUP_CACHE) > 64:
@@ -353,11 +349,14 @@ class _Corr:
 
 def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
     """Nearest point of each segment (a_j, b_j) to each query q_i: distances² (Q, E) and t (Q, E)."""
-    ab = b - a
-    denom = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
-    t = np.clip(np.einsum("qed,ed->qe", q[:, None, :] - a[None], ab) / denom, 0.0, 1.0)
-    near = a[None] + t[..., None] * ab[None]
-    return np.sum((near - q[:, None, :]) ** 2, axis=2), t
+    ab = b - a  # (E, 2)
+    denom = np.maximum(ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-12)
+    dx = q[:, 0:1] - a[None, :, 0]  # (Q, E)
+    dy = q[:, 1:2] - a[None, :, 1]
+    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / denom, 0.0, 1.0)
+    ex = dx - t * ab[:, 0]
+    ey = dy - t * ab[:, 1]
+    return ex * ex + ey * ey, t
 
 
 def _contour_candidates(model: CandideModel, outline_edges: np.ndarray, vertex_indices: np.ndarray,
@@ -536,9 +535,10 @@ class _Solver:
             c_new = self.landmark_cost(cam_new, X_new)
             if self.lam:
                 tri = self.setup.free_triangles
+                de = self.setup.free_de12_t @ dp  # (T_f, 6): changes of e1 and e2
                 e1n, e2n = self.e1.copy(), self.e2.copy()
-                e1n[tri] += np.tensordot(dp, self.setup.free_de1, axes=1)
-                e2n[tri] += np.tensordot(dp, self.setup.free_de2, axes=1)
+                e1n[tri] += de[:, :3]
+                e2n[tri] += de[:, 3:]
                 c_new += self.lam * self.prior_value(e1n, e2n)
             if np.isfinite(c_new) and c_new <= cost:
                 self.camera, self.X = cam_new, X_new
