@@ -239,11 +239,18 @@ class FitSetup:
     block_local: tuple[np.ndarray, ...] = ()
     free_triangles: np.ndarray | None = None
     contour_candidates: tuple | None = None
+    free_basis: np.ndarray | None = None
     free_de12_t: np.ndarray | None = None
 
     @property
     def n_shape(self) -> int:
         return self.model.n_shape_units
+
+    @property
+    def non_estimable_animation(self) -> tuple[int, ...]:
+        """Animation units not estimated (not estimable, or not among the method's units)."""
+        est = set(self.animation_split.estimable)
+        return tuple(i for i in range(self.model.n_animation_units) if i not in est)
 
 
 _SETUP_CACHE: dict = {}
@@ -319,6 +326,7 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
                      contour_candidates=_contour_candidates(model, outline, vi, contour),
+                     free_basis=np.ascontiguousarray(basis[:, :, free]),
                      free_triangles=tri_free,
                      free_de12_t=np.ascontiguousarray(np.concatenate(
                          [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
@@ -369,7 +377,8 @@ def _contour_candidates(model: CandideModel, outline_edges: np.ndarray, vertex_i
     side_v = model.vertices[vertex_indices[idx], 0]
     edge_x = model.vertices[outline_edges].mean(axis=1)[:, 0]
     allowed = (np.sign(side_v)[:, None] * edge_x[None, :] >= -0.05) | (np.abs(side_v)[:, None] < 0.05)
-    return idx, ov, local.reshape(-1, 2), allowed
+    basis = np.hstack([model.S, model.A]).reshape(model.n_vertices, 3, -1)
+    return idx, ov, local.reshape(-1, 2), allowed, model.vertices[ov], np.ascontiguousarray(basis[ov])
 
 
 def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -377,16 +386,17 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
     (point-to-segment over the outline edges on its side of the face), as eos does.
 
     Returns the indices of the correspondences that were updated."""
-    idx, ov, E, allowed = setup.contour_candidates
+    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
     if idx.size == 0:
         return idx
-    x2 = camera.project(setup.model.vertices[ov] + setup.basis[ov] @ p)
+    x2 = camera.project(v_bar_o + basis_o @ p)
     d2, t = _point_to_segments(f[idx], x2[E[:, 0]], x2[E[:, 1]])
     d2 = np.where(allowed, d2, np.inf)
     best = np.argmin(d2, axis=1)
-    corr.i0[idx] = ov[E[best, 0]]
-    corr.i1[idx] = ov[E[best, 1]]
-    corr.t[idx] = t[np.arange(idx.size), best]
+    i0, i1, tb = ov[E[best, 0]], ov[E[best, 1]], t[np.arange(idx.size), best]
+    moved = (i0 != corr.i0[idx]) | (i1 != corr.i1[idx]) | (np.abs(tb - corr.t[idx]) > 1e-9)
+    idx = idx[moved]
+    corr.i0[idx], corr.i1[idx], corr.t[idx] = i0[moved], i1[moved], tb[moved]
     return idx
 
 
@@ -432,6 +442,7 @@ class _Solver:
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
         self.sweeps = 1
+        self.last_cost = float("nan")
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -439,15 +450,30 @@ class _Solver:
         """Recompute the model points, their basis and the edges from ``p`` and the correspondences."""
         self.X, self.B = self.corr.points_and_basis(self.setup, self.p)
         self.B_free = np.ascontiguousarray(self.B[:, :, self.setup.free])
+        self.p_fixed = self.p.copy()
+        self.p_fixed[self.setup.free] = 0.0
+        self.has_fixed = bool(np.any(self.p_fixed))
         self.e1, self.e2 = self.setup.prior.edges(self.p)
 
     def refresh_rows(self, rows: np.ndarray) -> None:
         """Recompute the model points and basis of the correspondences ``rows`` (after the
         dynamic contour moved them); the parameters and edges are unchanged."""
-        sub = _Corr(self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows])
-        X, B = sub.points_and_basis(self.setup, self.p)
-        self.X[rows], self.B[rows] = X, B
-        self.B_free[rows] = B[:, :, self.setup.free]
+        i0, i1, t = self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows, None]
+        fb = self.setup.free_basis  # (N, 3, F)
+        self.B_free[rows] = (1.0 - t[:, :, None]) * fb[i0] + t[:, :, None] * fb[i1]
+        v = self.setup.model.vertices
+        vh = v[i0] * (1.0 - t) + v[i1] * t
+        p_free = self.p[self.setup.free]
+        self.X[rows] = vh + self.B_free[rows] @ p_free + self.fixed_offset(i0, i1, t)
+
+    def fixed_offset(self, i0, i1, t) -> np.ndarray:
+        """Displacement of correspondence points by the parameters that are not estimated
+        (held at their start values, e.g. a fixed shape)."""
+        if not self.has_fixed:
+            return 0.0
+        pf = self.p_fixed
+        b = self.setup.basis
+        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
 
     def landmark_cost(self, camera=None, X=None) -> float:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
@@ -541,6 +567,7 @@ class _Solver:
                 e2n[tri] += de[:, 3:]
                 c_new += self.lam * self.prior_value(e1n, e2n)
             if np.isfinite(c_new) and c_new <= cost:
+                self.last_cost = c_new
                 self.camera, self.X = cam_new, X_new
                 self.p[free] += dp
                 if self.lam:
@@ -587,9 +614,24 @@ class _Solver:
 # Camera initialisation
 # ------------------------------------------------------------------------------------------
 
+def _check_not_coplanar(setup: FitSetup) -> None:
+    """The DLT needs model points that span 3D; the neutral feature-point vertices of a scheme
+    are checked once (cached with the setup)."""
+    ok = setup.__dict__.get("_spans_3d")
+    if ok is None:
+        V = setup.model.vertices[setup.vertex_indices]
+        sv = np.linalg.svd(V - V.mean(axis=0), compute_uv=False) if len(V) >= 3 else np.zeros(3)
+        ok = bool(sv.size == 3 and sv[2] > 1e-6 * sv[0])
+        object.__setattr__(setup, "_spans_3d", ok)
+    if not ok:
+        raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
+                         "plane; the projective camera (DLT) cannot be estimated")
+
+
 def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
     if kind == "projective":
-        return cams.ProjectiveCamera(cams.estimate_projective_dlt(X, f))
+        # shapes, finiteness and degeneracy were checked by fit_landmarks and _check_not_coplanar
+        return cams.ProjectiveCamera(cams.estimate_projective_dlt(X, f, validate=False))
     if kind == "weak":
         return cams.estimate_weak_perspective(X, f)
     if kind == "pinhole":
@@ -700,9 +742,11 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     if f.shape[0] < n_needed:
         raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
                          f"at least {n_needed}")
-    spread = np.ptp(f, axis=0)
-    if np.any(spread <= 1e-9 * max(1.0, float(np.abs(f).max()))):
-        raise InputError("all feature points lie on one line; no camera can be estimated")
+    sv = np.linalg.svd(f - f.mean(axis=0), compute_uv=False)
+    if sv[1] <= 1e-6 * max(sv[0], 1e-300):
+        raise InputError("all feature points lie on one line (or one point); no camera can be estimated")
+    if kind == "projective":
+        _check_not_coplanar(setup)
 
     # the face size for the scale-invariant prior weight: every given (finite) feature point
     given = f_all[np.all(np.isfinite(f_all), axis=1)]
@@ -755,8 +799,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         estimated_shape=tuple(int(i) for i in setup.free if i < ks),
         estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
         non_estimable_shape=setup.shape_split.non_estimable,
-        non_estimable_animation=tuple(i for i in range(model.n_animation_units)
-                                      if i not in set(setup.animation_split.estimable)),
+        non_estimable_animation=setup.non_estimable_animation,
         shape_subsets=setup.shape_split.subsets,
         animation_subsets=setup.animation_split.subsets,
         landmarks=f,
@@ -820,9 +863,12 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
         ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks)
+        cost = solver.last_cost if ok else history[-1]
         if dynamic:
-            solver.refresh_rows(_update_contour(corr, setup, solver.camera, solver.p, f))
-        cost = solver.cost()
+            moved = _update_contour(corr, setup, solver.camera, solver.p, f)
+            if moved.size:
+                solver.refresh_rows(moved)
+                cost = solver.cost()
         prev = history[-1]
         history.append(cost)
         if not ok or prev - cost <= options.tol * max(prev, 1e-300):
