@@ -312,6 +312,15 @@ def check_output_dir(path: str | Path) -> Path:
     return path
 
 
+def _face_thickness(shape, landmarks: np.ndarray) -> int:
+    """Line width for one face: the image's default, but thinner on small faces (1 px per
+    150 px of the feature points' extent), so that the marks do not hide a small face."""
+    from .imaging import line_thickness
+
+    extent = float(np.ptp(landmarks, axis=0).max()) if len(landmarks) else 0.0
+    return max(1, min(line_thickness(shape), int(round(extent / 150.0))))
+
+
 def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.ndarray | None = None,
                   thickness: int | None = None) -> np.ndarray:
     """The image with every fitted face drawn: wireframe, landmarks (dots), fitted positions (crosses).
@@ -337,8 +346,9 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
     for face in fit.faces:  # a few faces per image
         r = face.result
         edges = mesh_edges(model.triangles if model is not None else r.triangles)
+        t = thickness if thickness is not None else _face_thickness(out.shape, r.landmarks)
         out = draw_overlay(out, r.projected_vertices(), edges, r.landmarks, r.projected_landmarks,
-                           thickness=thickness)
+                           thickness=t)
     return out
 
 
