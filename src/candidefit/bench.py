@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cameras as cams
 from .fitting import METHODS, fit_landmarks
 from .landmarks import get_scheme
 from .model import CandideModel
-from .prior import e_flip
+from .synthetic import generate_faces
 
 __all__ = ["benchmark_faces", "run_benchmark", "run_eos_benchmark"]
 
@@ -27,34 +26,18 @@ REFERENCE = "A6-WP"
 
 
 def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: float = 1.0):
-    """``n`` seeded synthetic faces: iBUG-68 landmarks (68, 2) of unfolded random expressions.
+    """``n`` seeded synthetic faces of the evaluation protocol (:mod:`candidefit.synthetic`,
+    default :class:`~candidefit.synthetic.SyntheticConfig`): iBUG-68 landmarks (68, 2) of
+    fold-free random expressions in random poses, 640 x 480, with ``noise_px`` Gaussian noise.
 
-    Each face has all 14 shape units and 6 random action units active (each unit's value scaled
-    by its largest vertex displacement: at most 0.05 model units for shape, 0.08 for action
-    units), a random pose (|yaw| ≤ 30°, |pitch| ≤ 20°, |roll| ≤ 15°), a 1000 px pinhole camera
-    at distance 10 (faces about 200 px tall in 640 x 480) and Gaussian pixel noise.
+    Returns
+    -------
+    scheme : LandmarkScheme
+    faces : list of ndarray (68, 2)
     """
-    rng = np.random.default_rng(seed)
     scheme = get_scheme("ibug68", model)
-    nv = model.n_vertices
-    mxa = np.linalg.norm(model.A.reshape(nv, 3, -1), axis=1).max(0)
-    mxs = np.linalg.norm(model.S.reshape(nv, 3, -1), axis=1).max(0)
-    faces = []
-    while len(faces) < n:
-        s = rng.uniform(-1, 1, model.n_shape_units) * 0.05 / mxs
-        a = np.zeros(model.n_animation_units)
-        k = rng.choice(model.n_animation_units, 6, replace=False)
-        a[k] = rng.uniform(-1, 1, 6) * 0.08 / mxa[k]
-        v = model.deform(s, a)
-        if e_flip(v, model.vertices, model.triangles):
-            continue
-        pose = rng.uniform(-1, 1, 3) * np.array([30.0, 20.0, 15.0])
-        cam = cams.PinholeCamera.for_image(cams.axis_angle_from_euler(*pose), [0, 0, 10.0], 1000.0, 640, 480)
-        f = np.full((scheme.n_points, 2), np.nan)
-        f[scheme.point_indices] = cam.project(v)[scheme.vertex_indices]
-        f += rng.normal(0, noise_px, f.shape)
-        faces.append(f)
-    return scheme, faces
+    faces = generate_faces(model, scheme, n, seed)
+    return scheme, [face.landmarks_at(noise_px) for face in faces]
 
 
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,

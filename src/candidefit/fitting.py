@@ -35,6 +35,7 @@ import warnings as _warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from . import cameras as cams
 from .errors import FitError, InputError
@@ -540,10 +541,12 @@ class _Solver:
             for c, damp in [cd for _ in range(self.sweeps) for cd in zip(cols, damps)]:
                 Hb = H[c[:, None], c]
                 Hb.flat[::c.size + 1] += self.mu * damp + floor
-                try:
-                    db = -np.linalg.solve(Hb, gc[c])
-                except np.linalg.LinAlgError:
-                    db = -np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+                # the damped normal equations are symmetric positive definite: Cholesky (LAPACK
+                # dposv directly: the NumPy wrapper's overhead dominates at this size)
+                _, db, info = _dposv(Hb, gc[c])
+                if info != 0:
+                    db = np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+                db = -db
                 delta[c] += db
                 gc += H[:, c] @ db
             dp = delta[nc:]
