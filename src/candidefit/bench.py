@@ -84,13 +84,27 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     return out
 
 
-def run_eos_benchmark(model: CandideModel, eos_dir: Path, n: int = 50, seed: int = 0) -> dict | None:
-    """Median time of eos's ``fit_shape_and_pose`` on the same landmarks, or None without eos-py."""
+def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
+    """Side by side with eos: ``fit_shape_and_pose`` (Surrey Face Model, 6 expression
+    blendshapes, default 5 iterations) and DLT-S-lambda on the same 68 human-annotated points
+    of every ``.pts`` file in ``images_dir`` (synthetic CANDIDE-3 faces have no points for the
+    iBUG landmarks without a CANDIDE-3 vertex, so they cannot be given to eos).
+
+    Returns None when eos-py is not installed; else ``{"eos_ms_median", "candidefit_ms_median",
+    "faces", "repeat"}`` (each fit timed ``repeat`` times, fastest kept, median over faces).
+    """
     try:
         import eos  # type: ignore[import-not-found]
     except ImportError:
         return None
-    scheme, faces = benchmark_faces(model, n, seed)
+    from threadpoolctl import threadpool_limits
+
+    from .landmarks import read_landmarks
+
+    scheme = get_scheme("ibug68", model)
+    faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
+    if not faces:
+        return None
     mm = eos.morphablemodel.load_model(str(eos_dir / "sfm_shape_3448.bin"))
     blend = eos.morphablemodel.load_blendshapes(str(eos_dir / "expression_blendshapes_3448.bin"))
     morph = eos.morphablemodel.MorphableModel(mm.get_shape_model(), blend, color_model=eos.morphablemodel.PcaModel(),
@@ -99,10 +113,23 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, n: int = 50, seed: int
     edges = eos.morphablemodel.load_edge_topology(str(eos_dir / "sfm_3448_edge_topology.json"))
     contour = eos.fitting.ContourLandmarks.load(str(eos_dir / "ibug_to_sfm.txt"))
     model_contour = eos.fitting.ModelContour.load(str(eos_dir / "sfm_model_contours.json"))
-    times = []
-    for f in faces:
-        lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
-        t0 = time.perf_counter()
-        eos.fitting.fit_shape_and_pose(morph, lms, mapper, 640, 480, edges, contour, model_contour)
-        times.append((time.perf_counter() - t0) * 1000.0)
-    return {"ms_median": statistics.median(times), "faces": n}
+
+    def best_of(fn):
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        return best * 1000.0
+
+    t_eos, t_ours = [], []
+    with threadpool_limits(limits=1):
+        for f in faces:
+            lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
+            w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
+            t_eos.append(best_of(lambda: eos.fitting.fit_shape_and_pose(
+                morph, lms, mapper, w, h, edges, contour, model_contour)))
+            fit_landmarks(f, scheme, model)
+            t_ours.append(best_of(lambda: fit_landmarks(f, scheme, model)))
+    return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
+            "faces": len(faces), "repeat": repeat}

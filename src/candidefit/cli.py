@@ -128,8 +128,8 @@ def bench(
     m = load_model(model)
     out = run_benchmark(m, faces, seed, methods, repeat)
     if eos_bench:
-        eos_dir = Path(__file__).resolve().parents[2].parent / "shared" / "eos-sfm"
-        out["eos"] = run_eos_benchmark(m, eos_dir, faces, seed)
+        shared = Path(__file__).resolve().parents[2].parent / "shared"
+        out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
         if out["eos"] is None:
             typer.echo("candidefit: warning: eos-py is not installed; skipping the eos comparison", err=True)
     if json_out:
@@ -143,9 +143,11 @@ def bench(
         t.add_column(col, justify="right" if col != "method" else "left")
     for name, d in out["methods"].items():
         t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
-    if out.get("eos"):
-        t.add_row("eos fit_shape_and_pose", f"{out['eos']['ms_median']:.2f}", "", "", "")
     Console().print(t)
+    if out.get("eos"):
+        e = out["eos"]
+        typer.echo(f"on the {e['faces']} annotated photos (68 points): eos fit_shape_and_pose "
+                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms (median)")
 
 
 def _register_commands() -> None:
