@@ -345,8 +345,21 @@ class Camera(Protocol):
     def to_dict(self) -> dict: ...
 
 
+class _Rotated:
+    """The rotation ``R`` of a camera with an axis-angle ``rvec``, and its Jacobian, cached."""
+
+    @cached_property
+    def R(self) -> np.ndarray:
+        """Rotation matrix (3, 3), read-only."""
+        return _readonly(rotation_matrix(self.rvec))
+
+    @cached_property
+    def _R_jac(self) -> np.ndarray:
+        return _readonly(rotation_matrix_jacobian(self.rvec))
+
+
 @dataclass(frozen=True, eq=False)
-class WeakPerspectiveCamera:
+class WeakPerspectiveCamera(_Rotated):
     """Scaled orthographic camera: ``x = scale * (R X)[:2] + t``.
 
     Parameters ``[rvec (3), scale, tx, ty]``. Since camera coordinates are OpenCV's (y down),
@@ -370,15 +383,6 @@ class WeakPerspectiveCamera:
         object.__setattr__(self, "rvec", _frozen_array(self.rvec, (3,), "rvec"))
         object.__setattr__(self, "scale", _positive(self.scale, "scale"))
         object.__setattr__(self, "t", _frozen_array(self.t, (2,), "t"))
-
-    @cached_property
-    def R(self) -> np.ndarray:
-        """Rotation matrix (3, 3), read-only."""
-        return _readonly(rotation_matrix(self.rvec))
-
-    @cached_property
-    def _R_jac(self) -> np.ndarray:
-        return _readonly(rotation_matrix_jacobian(self.rvec))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -441,7 +445,7 @@ class WeakPerspectiveCamera:
 
 
 @dataclass(frozen=True, eq=False)
-class PinholeCamera:
+class PinholeCamera(_Rotated):
     """Pinhole camera: ``x = f (R X + t)_{xy} / (R X + t)_z + c`` (square pixels, no skew).
 
     Parameters are ``[rvec (3), t (3)]``, plus ``focal_length`` as 7th entry when
@@ -488,15 +492,6 @@ class PinholeCamera:
         ``((width - 1) / 2, (height - 1) / 2)`` (0-based pixel-centre coordinates)."""
         w, h = _positive(width, "width"), _positive(height, "height")
         return cls(rvec, t, focal_length, [(w - 1) / 2, (h - 1) / 2], estimate_focal)
-
-    @cached_property
-    def R(self) -> np.ndarray:
-        """Rotation matrix (3, 3), read-only."""
-        return _readonly(rotation_matrix(self.rvec))
-
-    @cached_property
-    def _R_jac(self) -> np.ndarray:
-        return _readonly(rotation_matrix_jacobian(self.rvec))
 
     @property
     def K(self) -> np.ndarray:
