@@ -7,6 +7,7 @@ stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no t
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -182,8 +183,22 @@ def model_path(model: Optional[Path] = ModelOpt):
     typer.echo(f"using: {find_model(model)}")
 
 
+def _one_blas_thread() -> None:
+    """Fits work on matrices of a few hundred entries, where BLAS threads only add overhead
+    (measured: 3x slower with OpenBLAS's default threads on 2 cores); worker processes
+    (``evaluate --jobs``) give the parallelism instead."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+    except Exception:  # noqa: BLE001 - a speed setting, never a reason to fail
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the Typer app, turning candidefit errors into one line and exit 2."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
+    _one_blas_thread()
     try:
         rc = app(args=argv, standalone_mode=False)
     except InputError as exc:

@@ -8,6 +8,7 @@ every file is written atomically (a temporary file beside the target renamed on 
 from __future__ import annotations
 
 import math
+import os
 import re
 import warnings
 from contextlib import ExitStack
@@ -45,6 +46,9 @@ _MAX_COORD = 2**31 / 2**_SHIFT / 4  # keep fixed-point coordinates far from int3
 
 
 def _cv2():
+    # FFmpeg's own messages ("moov atom not found", ...) would add lines of noise to our one
+    # clear error line per bad video; users can still raise the level through the variable
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
         import cv2  # noqa: PLC0415
     except ImportError as exc:
