@@ -446,7 +446,7 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions).
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
-    row.update(frame=int(frame), time_s=float(time_s), face_found=face is not None, shape_fixed=bool(shape_fixed))
+    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None, shape_fixed=bool(shape_fixed))
     if face is None:
         row["e_flip"] = None
         return row
