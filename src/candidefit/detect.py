@@ -20,6 +20,7 @@ single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found
 from __future__ import annotations
 
 import importlib.util
+import time
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -344,6 +345,7 @@ class DlibDetector:
         list of Detection
             Largest box first; empty if no face was found.
         """
+        t0 = time.perf_counter()
         rgb = _to_rgb(image)
         base, fallback = self._levels(rgb.shape)
         scans = [self._scan(rgb, lv) for lv in base]
@@ -351,6 +353,8 @@ class DlibDetector:
             scans += [self._scan(rgb, lv) for lv in fallback]
         boxes = np.concatenate([b for b, _ in scans])
         scores = np.concatenate([s for _, s in scans])
+        t1 = time.perf_counter()
+        self._set_timing(t1 - t0, 0.0)
         if len(boxes) == 0:
             return []
         if len(scans) > 1:
@@ -363,4 +367,10 @@ class DlibDetector:
             pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
             dets.append(Detection(box=tuple(box), landmarks=pts, scheme="ibug68", confidence=float(score)))
         dets.sort(key=lambda d: -d.area)
+        self._set_timing(t1 - t0, time.perf_counter() - t1)
         return dets
+
+    def _set_timing(self, detection: float, landmarks: float) -> None:
+        """``last_timing``: seconds of the last :meth:`detect` spent finding faces and placing
+        their landmarks (read by the pipeline for the per-stage timing)."""
+        self.last_timing = {"detection": detection, "landmarks": landmarks}

@@ -270,6 +270,8 @@ def fit_image(
         dets.sort(key=lambda d: -d.area)  # largest first, whatever the backend does
         chosen = dets if all_faces else dets[:1]
         det_timing = getattr(detector, "last_timing", None) or {}
+        if det_timing.get("landmarks") is not None:  # the backend timed its two stages
+            timing["detection"], timing["landmarks"] = det_timing["detection"], det_timing["landmarks"]
         for d in chosen:
             found.append((np.asarray(d.landmarks, dtype=float), get_scheme(d.scheme, model), d.box,
                           d.confidence, "detector",
