@@ -249,6 +249,13 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     assert len(frames) == 5
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["clip_track.csv", "clip_overlay.mp4"] + (["clip_track.parquet"] if _has_pyarrow() else []))
+    if _has_pyarrow():  # the Parquet table holds the same rows and columns as the CSV
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(out / "clip_track.parquet")
+        assert table.num_rows == len(rows) and table.column_names == list(rows[0].keys())
+        assert table.column("frame").to_pylist() == list(range(5))
+        assert table.column("face_found").to_pylist() == [r["face_found"] == "True" for r in rows]
 
 
 def _has_pyarrow() -> bool:
