@@ -171,15 +171,52 @@ def test_results_do_not_depend_on_jobs(model):
     assert strip(one.records) == strip(two.records)
 
 
-def test_real_annotated_faces_and_report(model, shared_dir, tmp_path):
-    cfg = EvaluationConfig(data="real", images=shared_dir / "images", variants=("A6-WP", "A-WP", "DLT-S",
-                                                                                   "DLT-S-lambda"))
-    res = run_evaluation(cfg, model)
+@pytest.fixture(scope="module")
+def detector():
+    """One dlib detector for the whole file (its models load once)."""
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.detect import DlibDetector
+
+    return DlibDetector()
+
+
+SHARED_DLIB_FACES = ["biden.jpg#0", "einstein.jpg#0", "einstein.jpg#1", "image_0010.png#0", "obama.jpg#0"]
+
+
+@pytest.fixture(scope="module")
+def real_run(model, shared_dir, detector):
+    cfg = EvaluationConfig(data="real", images=shared_dir / "images",
+                           variants=("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda"))
+    warned = []
+    return run_evaluation(cfg, model, detector=detector, warn=warned.append), warned
+
+
+def test_real_faces_annotated_and_dlib_groups(real_run):
+    res, warned = real_run
     s = res.summary
-    assert s["faces"] == ["einstein", "image_0010"] and s["trials"] == 2
+    assert warned == [] and s["warnings"] == []
+    assert s["faces"] == ["einstein.jpg", "image_0010.png"] + SHARED_DLIB_FACES and s["trials"] == 7
+    assert list(s["groups"]) == ["annotated", "dlib"]
+    assert s["groups"]["annotated"]["faces"] == ["einstein.jpg", "image_0010.png"]
+    assert s["groups"]["dlib"]["faces"] == SHARED_DLIB_FACES  # both faces of einstein.jpg, largest first
     assert "vertex_mse" not in s["variants"]["A6-WP"] and "noise" not in s["sweeps"]
-    comp = s["comparison"]["dlt_s_lambda_vs_a6_wp"]
-    assert comp["faces_compared"] == 2
+    for g, n in (("annotated", 2), ("dlib", 5)):
+        block = s["groups"][g]
+        assert all(v["faces"] == n and v["failed"] == 0 for v in block["variants"].values())
+        assert [x["lambda_t"] for x in block["sweeps"]["lambda_t"]["DLT-S-lambda"]] == [0.1, 1.0, 10.0, 100.0]
+        # the issue's real-face targets, per group
+        comp = block["comparison"]["dlt_s_lambda_vs_a6_wp"]
+        assert comp["faces_compared"] == n and comp["mse_lower_on_faces"] == n
+        assert comp["e_flip_reduction_pct"] >= 90.0
+    # records carry their group; pooled = annotated + dlib
+    assert sorted({(r.face_name, r.group) for r in res.records}) == sorted(
+        [(f, "annotated") for f in ("einstein.jpg", "image_0010.png")] + [(f, "dlib") for f in SHARED_DLIB_FACES])
+    assert s["variants"]["A6-WP"]["faces"] == 7
+
+
+def test_real_report_files_per_group(real_run, tmp_path):
+    res, _ = real_run
     files = write_report(res, tmp_path / "out")
     names = sorted(p.name for p in files)
     assert names == ["boxplots.png", "lambda_c.png", "lambda_t.png", "per_face.png", "records.csv",
@@ -188,6 +225,77 @@ def test_real_annotated_faces_and_report(model, shared_dir, tmp_path):
         if p.suffix == ".png":
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (tmp_path / "out" / "report.md").read_text()
-    assert "| DLT-S-lambda |" in md and "98.95" in md
+    assert "## Variants: group `annotated` (2 faces)" in md and "## Variants: group `dlib` (5 faces)" in md
+    assert md.count("| DLT-S-lambda |") >= 2 and md.count("98.95") == 2 and "einstein.jpg#1" in md
     rows = (tmp_path / "out" / "records.csv").read_text().splitlines()
     assert len(rows) == 1 + len(res.records)
+    d = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert set(d["groups"]) == {"annotated", "dlib"}
+
+
+def _folder_with_bad_images(shared_dir, tmp_path):
+    """einstein.jpg + .pts (symlinks to the shared files) and two unreadable 'images'."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for name in ("einstein.jpg", "einstein.pts"):
+        (folder / name).symlink_to(shared_dir / "images" / name)
+    (folder / "broken.jpg").write_bytes(b"not a jpeg at all")
+    (folder / "empty.png").write_bytes(b"")
+    (folder / "notes.txt").write_text("not an image, ignored")
+    return folder
+
+
+def test_unreadable_images_are_skipped_with_one_line_each(model, shared_dir, tmp_path, detector):
+    from candidefit.evaluation import real_faces
+
+    folder = _folder_with_bad_images(shared_dir, tmp_path)
+    warned = []
+    faces = real_faces(folder, get_scheme("ibug68", model), detector, warn=warned.append)
+    assert [(f.name, f.group) for f in faces] == [("einstein.jpg", "annotated"), ("einstein.jpg#0", "dlib"),
+                                                   ("einstein.jpg#1", "dlib")]
+    assert all(f.landmarks.shape == (68, 2) and f.image_size == (817, 1024) for f in faces)
+    assert len(warned) == 2 and all("\n" not in w and w.startswith("skipping ") for w in warned)
+    assert "broken.jpg" in warned[0] and "empty.png" in warned[1]
+
+
+def test_cli_real_prints_warnings_and_groups(shared_dir, tmp_path, capsys, detector):
+    folder = _folder_with_bad_images(shared_dir, tmp_path)
+    _app()(args=["evaluate", "--data", "real", "--images", str(folder), "--variants", "A6-WP,DLT-S-lambda",
+                 "--no-sweeps", "--json"], standalone_mode=False)
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)  # the JSON alone on stdout
+    assert d["groups"]["annotated"]["faces"] == ["einstein.jpg"]
+    assert d["groups"]["dlib"]["faces"] == ["einstein.jpg#0", "einstein.jpg#1"]
+    assert len(d["warnings"]) == 2
+    warn_lines = [ln for ln in cap.err.splitlines() if ln.startswith("candidefit: warning: skipping ")]
+    assert len(warn_lines) == 2
+
+
+def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
+    out = _run_cli(["--data", "real", "--images", str(shared_dir / "images"), "--variants", "A6-WP",
+                    "--no-sweeps", "--no-detect", "--json"], capsys)
+    d = json.loads(out)
+    assert list(d["groups"]) == ["annotated"] and d["trials"] == 2 and d["warnings"] == []
+
+
+def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
+    import candidefit.detect as detect
+    from candidefit.evaluation import real_faces
+
+    def unavailable(*a, **k):
+        raise InputError(f"landmark detection needs dlib (No module named 'dlib'): {detect.INSTALL_HINT}")
+
+    monkeypatch.setattr(detect, "DlibDetector", unavailable)
+    warned = []
+    faces = real_faces(shared_dir / "images", get_scheme("ibug68", model), "auto", warn=warned.append)
+    assert [(f.name, f.group) for f in faces] == [("einstein.jpg", "annotated"), ("image_0010.png", "annotated")]
+    assert len(warned) == 1 and warned[0].startswith("dlib group skipped: ") and "\n" not in warned[0]
+
+
+def test_folder_without_any_face_is_refused(model, tmp_path):
+    from candidefit.evaluation import real_faces
+
+    (tmp_path / "broken.jpg").write_bytes(b"garbage")
+    with pytest.raises(InputError) as exc:
+        real_faces(tmp_path, get_scheme("ibug68", model), None, warn=lambda m: None)
+    assert "--images" in str(exc.value) and "\n" not in str(exc.value)

@@ -3,7 +3,9 @@
 
 Prints the per-variant table (or, with ``--json``, one JSON object on stdout), shows a progress
 bar on stderr, and with ``-o DIR`` writes the Markdown report, plots, results.json and
-records.csv. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
+records.csv. On real data the table is printed per group of faces (``annotated``: the ``.pts``
+beside an image; ``dlib``: every detected face); warning lines (unreadable images skipped, the
+``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
 """
 
 from __future__ import annotations
@@ -33,9 +35,10 @@ def _parse_variants(text: str | None):
 
 
 def evaluate(
-    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth) or real (annotated photos)."),
-    images: Optional[Path] = typer.Option(None, "--images", help="Folder of real images with .pts beside them "
-                                          "(default ../shared/images)."),
+    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth) or real (photos: .pts "
+                             "annotations and dlib-detected faces)."),
+    images: Optional[Path] = typer.Option(None, "--images", help="Folder of real images, .pts annotations "
+                                          "beside them where there are (default ../shared/images)."),
     trials: int = typer.Option(200, "--trials", help="Number of synthetic faces."),
     seed: int = typer.Option(0, "--seed", help="Seed of the synthetic faces."),
     noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
@@ -47,6 +50,7 @@ def evaluate(
     json_out: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
     variants: Optional[str] = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
     no_sweeps: bool = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps."),
+    no_detect: bool = typer.Option(False, "--no-detect", help="Real data: annotated faces only (no dlib group)."),
     model: Optional[Path] = typer.Option(None, "--model", help="CANDIDE-3 .wfm file."),
 ):
     """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
@@ -60,7 +64,8 @@ def evaluate(
 
     config = EvaluationConfig(data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks,
                               lambda_t=lambda_t, lambda_c=lambda_c, variants=_parse_variants(variants),
-                              jobs=jobs, images=images, sweeps=not no_sweeps).validated()
+                              jobs=jobs, images=images, sweeps=not no_sweeps,
+                              detect=not no_detect).validated()
     m = load_model(model)
     err = Console(stderr=True)
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -70,7 +75,8 @@ def evaluate(
         def progress(done, total):
             bar.update(task, completed=done, total=total)
 
-        result = run_evaluation(config, m, progress)
+        result = run_evaluation(config, m, progress,
+                                warn=lambda msg: typer.echo(f"candidefit: warning: {msg}", err=True))
     if output is not None:
         command = "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
             if len(sys.argv) > 1 and sys.argv[1] == "evaluate" else None
@@ -89,19 +95,25 @@ def evaluate(
     con = Console()
     if not con.is_terminal:
         con = Console(width=170)  # a pipe or file gets the whole table, unsquashed
-    headers, rows = main_table(s)
-    t = Table(title=f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
-                    + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else ""))
-    for i, h in enumerate(headers):
-        t.add_column(h, justify="left" if i == 0 else "right")
-    for r in rows:
-        t.add_row(*r)
-    con.print(t)
-    comp = s.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
-    if comp and comp["mse_reduction_pct"] is not None:
-        con.print(f"DLT-S-lambda vs A6-WP: MSE {comp['mse_reduction_pct']:.1f}% lower, mean E_flip "
-                  f"{(comp['e_flip_reduction_pct'] or 0):.1f}% lower, MSE lower on "
-                  f"{comp['mse_lower_on_faces']}/{comp['faces_compared']} faces (paper: 90.5%, 94.7%)")
+    groups = s.get("groups") or {None: s}
+    for g, block in groups.items():
+        block = {**s, **block}
+        headers, rows = main_table(block)
+        title = (f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
+                 + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else "")) if g is None \
+            else f"real faces, group {g}: {len(block['faces'])}"
+        t = Table(title=title)
+        for i, h in enumerate(headers):
+            t.add_column(h, justify="left" if i == 0 else "right")
+        for r in rows:
+            t.add_row(*r)
+        con.print(t)
+        comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+        if comp and comp["mse_reduction_pct"] is not None:
+            con.print(("" if g is None else f"[{g}] ")
+                      + f"DLT-S-lambda vs A6-WP: MSE {comp['mse_reduction_pct']:.1f}% lower, mean E_flip "
+                      f"{(comp['e_flip_reduction_pct'] or 0):.1f}% lower, MSE lower on "
+                      f"{comp['mse_lower_on_faces']}/{comp['faces_compared']} faces (paper: 90.5%, 94.7%)")
     if s["failed"]:
         con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
     con.print(f"{s['fits']} fits in {s['wall_time_s']:.1f} s")

@@ -30,6 +30,11 @@ Metrics
     largest vertex displacement it causes (model units); units not estimated count with
     ``p̂_j = 0``.
 
+Real faces come in *groups*: ``annotated`` (the ``.pts`` annotation beside an image, one
+face per image, named by the image file) and ``dlib`` (every face dlib detects in every image,
+its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
+metric per group (``groups``) besides the pooled ``variants``.
+
 Faces run in parallel over processes (``jobs``); face ``i``'s random stream is the ``i``-th
 child of ``SeedSequence(seed)`` and BLAS runs single-threaded in every worker (and in the
 calling process), so the results (all but the times) are identical for any ``jobs``.
@@ -71,6 +76,8 @@ __all__ = [
     "summarise",
     "estimable_counts",
     "default_images_dir",
+    "IMAGE_EXTENSIONS",
+    "REAL_GROUPS",
 ]
 
 #: The paper's variants, in the issue's order.
@@ -84,6 +91,10 @@ NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
 #: Variants drawn per face (the paper's Fig. 5).
 PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
 DATA_KINDS = ("synthetic", "real")
+#: The groups of real faces, in report order.
+REAL_GROUPS = ("annotated", "dlib")
+#: File name endings taken to be images in ``--images``.
+IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
 
 
 def default_images_dir() -> Path:
@@ -138,6 +149,8 @@ class EvaluationConfig:
     sweeps : bool
         Run the λ_t, λ_c and noise sweeps.
     lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
+    detect : bool
+        Real data: add the ``dlib`` group (every face dlib detects in every image).
     """
 
     data: str = "synthetic"
@@ -155,6 +168,7 @@ class EvaluationConfig:
     lambda_t_sweep: tuple[float, ...] = LAMBDA_T_SWEEP
     lambda_c_sweep: tuple[float, ...] = LAMBDA_C_SWEEP
     noise_sweep: tuple[float, ...] = NOISE_SWEEP
+    detect: bool = True
 
     def validated(self) -> "EvaluationConfig":
         """Refuse nonsensical options with one :class:`InputError` line naming the option."""
@@ -352,40 +366,88 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
     return out
 
 
-def real_faces(images: Path, scheme: LandmarkScheme) -> list[RealFace]:
-    """Every image in ``images`` with a ``.pts`` file beside it, sorted by name.
+def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
+               warn: Callable[[str], None] | None = None) -> list[RealFace]:
+    """The real faces of a folder: the ``annotated`` group, then the ``dlib`` group.
+
+    Every file whose name ends in one of :data:`IMAGE_EXTENSIONS` is read (sorted by name).
+    Its ``.pts`` annotation, if there is one, gives a face of group ``annotated`` named by the
+    file (``einstein.jpg``); every face the detector finds gives a face of group ``dlib`` named
+    ``einstein.jpg#0``, ``#1``, ... (largest box first).
+
+    Parameters
+    ----------
+    images : Path
+        The folder.
+    scheme : LandmarkScheme
+        The 68-point iBUG scheme (annotations and detections are iBUG-68).
+    detector : LandmarkDetector, "auto" or None
+        "auto": one :class:`candidefit.detect.DlibDetector` (default upsampling); None: no
+        ``dlib`` group.
+    warn : callable(str), optional
+        Receives one line per skipped file (unreadable image) and one if the ``dlib`` group is
+        skipped because dlib/OpenCV are not installed (default :func:`warnings.warn`).
+
+    Returns
+    -------
+    list of RealFace
 
     Raises
     ------
     InputError
-        A malformed ``.pts`` (from :func:`candidefit.landmarks.read_landmarks`) or no annotated
-        image at all.
+        A malformed ``.pts`` (from :func:`candidefit.landmarks.read_landmarks`), or no face at all.
     """
+    import warnings
+
+    from .detect import INSTALL_HINT
     from .landmarks import read_landmarks
 
-    exts = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
-    faces = []
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    if detector == "auto":
+        try:
+            from .detect import DlibDetector
+
+            detector = DlibDetector()
+        except InputError as exc:
+            warn(f"dlib group skipped: {exc}")
+            detector = None
+    from importlib.util import find_spec
+
+    from .imaging import read_image
+
+    can_read = find_spec("cv2") is not None  # without OpenCV: annotations only, no image sizes
+    if detector is not None and not can_read:
+        warn(f"dlib group skipped: reading images needs OpenCV: {INSTALL_HINT}")
+        detector = None
+    annotated, detected = [], []
     for img in sorted(Path(images).iterdir()):
-        if img.suffix.lower() not in exts:
+        if img.suffix.lower() not in IMAGE_EXTENSIONS or not img.is_file():
             continue
         pts = img.with_suffix(".pts")
-        if not pts.is_file():
-            continue
-        lm = read_landmarks(pts, n_points=scheme.n_points)
-        faces.append(RealFace(img.stem, lm, _image_size(img), "annotated", str(img)))
+        image = None
+        if can_read:
+            try:
+                image = read_image(img)
+            except InputError as exc:
+                warn(f"skipping {img}: {exc.message}")
+                continue
+        size = None if image is None else (int(image.shape[1]), int(image.shape[0]))
+        if pts.is_file():
+            lm = read_landmarks(pts, n_points=scheme.n_points)
+            annotated.append(RealFace(img.name, lm, size, "annotated", str(img)))
+        if detector is not None and image is not None:
+            try:
+                found = detector.detect(image)
+            except InputError as exc:
+                warn(f"no dlib faces from {img}: {exc.message}")
+                found = []
+            for k, det in enumerate(found):
+                detected.append(RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size,
+                                         "dlib", str(img)))
+    faces = annotated + detected
     if not faces:
-        raise InputError("--images: no image with a .pts annotation beside it", images)
+        raise InputError("--images: no image with a .pts annotation beside it and no detected face", images)
     return faces
-
-
-def _image_size(path: Path) -> tuple[int, int] | None:
-    try:
-        from .imaging import read_image
-
-        im = read_image(path)
-        return int(im.shape[1]), int(im.shape[0])
-    except Exception:  # noqa: BLE001 - the size only sets the pinhole principal point
-        return None
 
 
 # ------------------------------------------------------------------------------------------
@@ -420,7 +482,8 @@ class EvaluationResult:
 
 
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> EvaluationResult:
+                   progress: Callable[[int, int], None] | None = None, detector="auto",
+                   warn: Callable[[str], None] | None = None) -> EvaluationResult:
     """Run the experiment.
 
     Parameters
@@ -430,6 +493,12 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         Default :func:`candidefit.model.load_model`.
     progress : callable(done, total), optional
         Called after each face.
+    detector : LandmarkDetector or "auto"
+        Real data with ``config.detect``: the detector of the ``dlib`` group ("auto": one
+        :class:`candidefit.detect.DlibDetector`); detection runs in this process.
+    warn : callable(str), optional
+        Also receives each warning line (skipped files, skipped ``dlib`` group); the lines are
+        in ``summary["warnings"]`` either way.
 
     Returns
     -------
@@ -442,11 +511,19 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     model = model if model is not None else load_model()
     scheme = get_scheme(config.landmarks, model)
     configs = fit_configs(config)
+    warnings_: list[str] = []
+
+    def _warn(msg: str) -> None:
+        warnings_.append(msg)
+        if warn is not None:
+            warn(msg)
+
     if config.data == "synthetic":
         tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
     else:
-        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(real_faces(config.images, scheme))]
+        faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
+        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
     results: dict[int, list[FitRecord]] = {}
     total = len(tasks)
     if config.jobs == 1 or total <= 1:
@@ -471,6 +548,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                     progress(len(results), total)
     records = tuple(r for i in sorted(results) for r in results[i])
     summary = summarise(records, config, model)
+    summary["warnings"] = warnings_
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
     return EvaluationResult(config, records, summary, wall)
@@ -553,45 +631,63 @@ def _pct_lower(a, b):
     return 100.0 * (a - b) / a
 
 
-def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
-    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md)."""
+def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
+    """Main table, sweeps and comparison of a set of records (all faces, or one group)."""
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
     main = {}
     for v in config.variants:
         c = FitConfig.make(v, config.lambda_t, config.lambda_c, noise)
         main[v] = _stats([r for r in records if r.config == c], synthetic)
-    faces = sorted({r.face for r in records})
+
+    def stats_at(v, lt, lc, s):
+        return _stats([r for r in records if r.config == FitConfig.make(v, lt, lc, s)], synthetic)
+
+    sweeps: dict = {}
+    if config.sweeps:
+        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **stats_at(v, lt, config.lambda_c, noise))
+                                  for lt in config.lambda_t_sweep] for v in LAMBDA_T_SWEEP_VARIANTS}
+        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **stats_at(v, config.lambda_t, lc, noise))
+                                  for lc in config.lambda_c_sweep] for v in LAMBDA_C_SWEEP_VARIANTS}
+        if synthetic:
+            sweeps["noise"] = {v: [dict(noise_px=x, **stats_at(v, config.lambda_t, config.lambda_c, x))
+                                   for x in config.noise_sweep] for v in NOISE_SWEEP_VARIANTS}
+    first = records[0].variant if records else None
+    return {"faces": [r.face_name for r in records if r.variant == first and r.config == FitConfig.make(
+                first, config.lambda_t, config.lambda_c, noise)] if records else [],
+            "variants": main, "sweeps": sweeps, "comparison": _comparison(records, config, main, noise)}
+
+
+def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
+    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md).
+
+    ``variants``, ``sweeps`` and ``comparison`` pool all faces; on real data ``groups`` maps
+    each group present (``annotated``, ``dlib``) to the same three for its faces alone (and
+    its ``faces``)."""
+    synthetic = config.data == "synthetic"
+    block = _block(records, config)
     out = {
         "data": config.data,
-        "trials": len(faces),
+        "trials": len({r.face for r in records}),
         "seed": config.seed,
         "landmarks": config.landmarks,
-        "noise_px": noise,
+        "noise_px": config.noise_px if synthetic else None,
         "lambda_t": config.lambda_t,
         "lambda_c": config.lambda_c,
         "jobs": config.jobs,
         "config": config.to_dict(),
-        "faces": [r.face_name for r in _select(records, variant=records[0].variant)] if records else [],
-        "variants": main,
+        "faces": block["faces"],
+        "variants": block["variants"],
         "failed": int(sum(not r.ok for r in records)),
         "fits": len(records),
         "estimable": estimable_counts(model, lambda_c=config.lambda_c),
+        "sweeps": block["sweeps"],
+        "comparison": block["comparison"],
     }
-    sweeps: dict = {}
-    if config.sweeps:
-        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **_stats([r for r in records if r.config == FitConfig.make(
-            v, lt, config.lambda_c, noise)], synthetic)) for lt in config.lambda_t_sweep]
-            for v in LAMBDA_T_SWEEP_VARIANTS}
-        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **_stats([r for r in records if r.config == FitConfig.make(
-            v, config.lambda_t, lc, noise)], synthetic)) for lc in config.lambda_c_sweep]
-            for v in LAMBDA_C_SWEEP_VARIANTS}
-        if synthetic:
-            sweeps["noise"] = {v: [dict(noise_px=s, **_stats([r for r in records if r.config == FitConfig.make(
-                v, config.lambda_t, config.lambda_c, s)], synthetic)) for s in config.noise_sweep]
-                for v in NOISE_SWEEP_VARIANTS}
-    out["sweeps"] = sweeps
-    out["comparison"] = _comparison(records, config, main, noise)
+    if not synthetic:
+        present = [g for g in REAL_GROUPS if any(r.group == g for r in records)]
+        present += sorted({r.group for r in records} - set(present))
+        out["groups"] = {g: _block([r for r in records if r.group == g], config) for g in present}
     return out
 
 

@@ -9,6 +9,10 @@
   ``lambda_c.png`` (number of subsets, MSE, ``E_flip``), ``noise.png`` (synthetic: MSE and
   vertex error against pixel noise) and ``per_face.png`` (A-WP, DLT-S, DLT-S-λ per face, the
   paper's Fig. 5).
+
+On real data the tables, the comparison with the paper and the sweeps are given per group of
+faces (``annotated``, ``dlib``); the box plots and sweep plots draw the groups side by side and
+the per-face plot names each face.
 """
 
 from __future__ import annotations
@@ -147,23 +151,35 @@ def _main_records(records, summary):
     return out
 
 
+def _groups(summary: dict) -> list:
+    """The groups of real faces present (``[None]``: one pooled set, e.g. synthetic data)."""
+    groups = list(summary.get("groups") or {})
+    return groups if groups else [None]
+
+
 def plot_boxplots(records, summary: dict, path: Path) -> Path:
-    """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4); failed fits are left out
-    of the boxes and counted in the labels."""
+    """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4), one box per group of real
+    faces; failed fits are left out of the boxes and counted in the labels."""
     plt = _plt()
-    per = _main_records(records, summary)
+    main = _main_records(records, summary)
+    groups = _groups(summary)
+    per = {(v, g): [r for r in recs if g is None or r.group == g] for v, recs in main.items() for g in groups}
     names = list(per)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    labels = [f"{v}" + (f"\n({sum(not r.ok for r in per[v])} failed)" if any(not r.ok for r in per[v]) else "")
-              for v in names]
+    fig, axes = plt.subplots(1, 2, figsize=(12 if len(groups) == 1 else 16, 4.2))
+    labels = [v + ("" if g is None else f" [{g}]")
+              + (f"\n({sum(not r.ok for r in per[v, g])} failed)" if any(not r.ok for r in per[v, g]) else "")
+              for v, g in names]
     for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
         data = [[getattr(r, key) for r in per[v] if r.ok] or [np.nan] for v in names]
         ax.boxplot(data, tick_labels=labels, showmeans=True)
         ax.set_title(title)
-        ax.tick_params(axis="x", rotation=45)
+        if len(groups) == 1:
+            ax.tick_params(axis="x", rotation=45)
+        else:
+            plt.setp(ax.get_xticklabels(), rotation=60, ha="right", rotation_mode="anchor", fontsize=8)
         if key == "mse_px2":
             ax.set_yscale("log")
-            floor = summary["variants"][names[0]].get("noise_floor")
+            floor = next(iter(summary["variants"].values())).get("noise_floor")
             if floor:
                 ax.axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
                 ax.legend()
@@ -174,7 +190,12 @@ def plot_boxplots(records, summary: dict, path: Path) -> Path:
 
 def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     plt = _plt()
-    per = summary["sweeps"][name]
+    groups = _groups(summary)
+    if groups == [None]:
+        per = summary["sweeps"][name]
+    else:  # one line per variant and group
+        per = {f"{v} ({g})": items for g in groups
+               for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
     synthetic = summary["data"] == "synthetic"
     n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
@@ -239,7 +260,8 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     variants = [v for v in variants if v in per]
     ref = per.get("DLT-S-lambda") or per[variants[0]]
     order = np.argsort([r.mse_px2 if r.ok else np.inf for r in ref], kind="stable")
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    named = len(order) <= 40  # few faces (real data): name each one
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.8 if named else 6), sharex=True)
     for v in variants:
         recs = per[v]
         for ax, key in zip(axes, ("mse_px2", "e_flip")):
@@ -249,6 +271,11 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     axes[0].set_yscale("log")
     axes[1].set_ylabel("E_flip")
     axes[1].set_xlabel("face (sorted by DLT-S-λ MSE)")
+    if named:
+        axes[1].set_xticks(np.arange(len(order)))
+        axes[1].set_xticklabels([f"{ref[i].face_name}" + ("" if ref[i].group in ("synthetic", "annotated")
+                                                          else f" ({ref[i].group})") for i in order],
+                                rotation=45, ha="right", fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -293,8 +320,13 @@ def _protocol(summary: dict) -> str:
             f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
         ]
     else:
-        lines.append(f"- images: `{cfg['images']}` (faces with a `.pts` annotation: "
-                     f"{', '.join(summary['faces'])})")
+        lines.append(f"- images: `{cfg['images']}`")
+        for g, block in (summary.get("groups") or {}).items():
+            what = {"annotated": "the `.pts` annotation beside an image",
+                    "dlib": "every face dlib detects, its 68 landmarks"}.get(g, g)
+            lines.append(f"- group `{g}` ({what}): {len(block['faces'])} faces: {', '.join(block['faces'])}")
+    for w in summary.get("warnings") or []:
+        lines.append(f"- warning: {w}")
     lines.append(f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
                  f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)")
     return "\n".join(lines)
@@ -306,9 +338,14 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
     parts = [f"# candidefit evaluation: {summary['data']} faces", ""]
     if command:
         parts += ["```", command, "```", ""]
-    parts += ["## Protocol", "", _protocol(summary), "", "## Variants", ""]
-    h, rows = main_table(summary)
-    parts += [markdown_table(h, rows), ""]
+    parts += ["## Protocol", "", _protocol(summary), ""]
+    groups = _groups(summary)
+    blocks = [(None, summary)] if groups == [None] else [(g, {**summary, **summary["groups"][g]}) for g in groups]
+    for g, block in blocks:
+        parts += ["## Variants" + ("" if g is None else f": group `{g}` ({len(block['faces'])} faces)"), ""]
+        h, rows = main_table(block)
+        parts += [markdown_table(h, rows), ""]
+        parts += _comparison_lines(block)
     parts += ["Columns: `mse_px2` the paper's MSE (mean over faces); `×floor` its ratio to the noise "
               "floor (the true model's MSE against the noisy points); `faces flipped` the fraction of "
               "faces with `E_flip > 0`; AU/SU estimated action/shape units; `vertex_mse` mean squared 3D "
@@ -321,17 +358,6 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
                   "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
     if "boxplots" in plots:
         parts += [f"![MSE and E_flip per variant]({plots['boxplots']})", ""]
-    comp = summary.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
-    if comp:
-        parts += ["## DLT-S-λ against A6-WP", "",
-                  f"- MSE {_fmt(summary['variants']['A6-WP']['mse_px2'])} → "
-                  f"{_fmt(summary['variants']['DLT-S-lambda']['mse_px2'])} px² "
-                  f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
-                  f"- mean E_flip {_fmt(summary['variants']['A6-WP']['e_flip_mean'])} → "
-                  f"{_fmt(summary['variants']['DLT-S-lambda']['e_flip_mean'])} "
-                  f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
-                  f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
-                  f"{comp['faces_compared']} faces", ""]
     if "per_face" in plots:
         parts += [f"![per-face MSE and E_flip]({plots['per_face']})", ""]
     est = summary.get("estimable")
@@ -341,12 +367,33 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
                                  [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
                                    f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
                   "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
-    for name, (h, rows) in sweep_tables(summary).items():
+    for name in ("lambda_t", "lambda_c", "noise"):
         title = {"lambda_t": "λ_t sweep", "lambda_c": "λ_c sweep", "noise": "Noise sweep"}[name]
-        parts += [f"## {title}", "", markdown_table(h, rows), ""]
+        tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
+        if not any(t for _, t in tables):
+            continue
+        parts += [f"## {title}", ""]
+        for g, t in tables:
+            if t:
+                parts += ([] if g is None else [f"Group `{g}`:", ""]) + [markdown_table(*t), ""]
         if name in plots:
             parts += [f"![{title}]({plots[name]})", ""]
     return "\n".join(parts)
+
+
+def _comparison_lines(block: dict) -> list[str]:
+    """The paper's headline comparison DLT-S-λ against A6-WP, as Markdown lines."""
+    comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+    if not comp:
+        return []
+    base, ours = block["variants"]["A6-WP"], block["variants"]["DLT-S-lambda"]
+    return ["**DLT-S-λ against A6-WP:**", "",
+            f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
+            f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
+            f"- mean E_flip {_fmt(base['e_flip_mean'])} → {_fmt(ours['e_flip_mean'])} "
+            f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
+            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
+            f"{comp['faces_compared']} faces", ""]
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
