@@ -73,7 +73,7 @@ def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
             row.append(_fmt(s.get("mse_to_noise_floor")))
         frac = s["e_flip_trial_fraction"]
         row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]),
-                "–" if frac is None else f"{100 * frac:.0f}%", _fmt(s["e_flipw_mean"]),
+                "–" if frac is None else f"{100 * frac:.3g}%", _fmt(s["e_flipw_mean"]),
                 _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
                 _fmt(s["time_ms_median"])]
         if synthetic:
@@ -110,7 +110,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
                 row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
                 if synthetic:
                     row.append(_fmt(it.get("noise_floor")))
-                row += [_fmt(it["e_flip_mean"]), "–" if frac is None else f"{100 * frac:.0f}%"]
+                row += [_fmt(it["e_flip_mean"]), "–" if frac is None else f"{100 * frac:.3g}%"]
                 if synthetic:
                     row.append(_fmt(it.get("vertex_mse")))
                 row.append(f"{it['failed']}/{it['faces']}")
