@@ -476,6 +476,11 @@ class _Solver:
         b = self.setup.basis
         return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
 
+    def any_flipped(self) -> bool:
+        """Whether any triangle's normal turned by more than 90° (``(e1 × e2)·n̄ < 0``)."""
+        c = _cross(self.e1, self.e2)
+        return bool(np.any(np.einsum("ij,ij->i", c, self.setup.prior.n_bar) < 0.0))
+
     def landmark_cost(self, camera=None, X=None) -> float:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
         return float(np.einsum("ij,ij->", d, d))
@@ -874,7 +879,12 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
                 cost = solver.cost()
         prev = history[-1]
         history.append(cost)
-        if not ok or prev - cost <= options.tol * max(prev, 1e-300):
+        if not ok:
+            converged = True
+            break
+        # converged: the cost stopped decreasing (relative tol) and, with the prior on, no
+        # triangle is folded (while one is, the prior still has work to do)
+        if prev - cost <= options.tol * max(prev, 1e-300) and not (solver.lam and solver.any_flipped()):
             converged = True
             break
     return solver.camera, solver.p, history, it, converged, corr
