@@ -152,7 +152,8 @@ class FitOptions:
     max_iterations : int
         Cap on the outer (camera ↔ subsets) iterations.
     tol : float
-        Stop when the cost decreases by less than ``tol`` times its value.
+        Stop when the cost decreases by less than ``tol`` times its value in one outer
+        iteration (and, with the prior on, no triangle is folded).
     inner_iterations : int
         Gauss–Newton steps per subset and outer iteration.
     scale_invariant : bool
