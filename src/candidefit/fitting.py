@@ -66,6 +66,9 @@ LAMBDA_T_DEFAULT = 10.0
 #: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
 #: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
 REFERENCE_RADIUS_PX = 50.0
+#: Outer iterations a fit with the prior may go on past the tolerance while triangles are
+#: folded (and the cost still falls); measured: 10-24 iterations unfold the last folds.
+UNFOLD_PATIENCE = 20
 #: Initial Levenberg–Marquardt damping (relative to the diagonal of JᵀJ); divided by 10 after
 #: every accepted step, multiplied by 10 after every rejected one.
 _MU0 = 1e-2
@@ -348,6 +351,9 @@ class _Corr:
     i1: np.ndarray
     t: np.ndarray
 
+    def copy(self) -> "_Corr":
+        return _Corr(self.i0.copy(), self.i1.copy(), self.t.copy())
+
     def points_and_basis(self, setup: FitSetup, p: np.ndarray):
         """Model points X (n, 3) at parameters p and their basis B_I (n, 3, K): X = X̄ + B_I·p."""
         w0 = (1.0 - self.t)[:, None, None]
@@ -477,10 +483,10 @@ class _Solver:
         b = self.setup.basis
         return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
 
-    def any_flipped(self) -> bool:
-        """Whether any triangle's normal turned by more than 90° (``(e1 × e2)·n̄ < 0``)."""
+    def n_flipped(self) -> int:
+        """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
         c = _cross(self.e1, self.e2)
-        return bool(np.any(np.einsum("ij,ij->i", c, self.setup.prior.n_bar) < 0.0))
+        return int(np.count_nonzero(np.einsum("ij,ij->i", c, self.setup.prior.n_bar) < 0.0))
 
     def landmark_cost(self, camera=None, X=None) -> float:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
@@ -868,6 +874,10 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     # with camera_in_blocks the camera is refined (geometric error, Gauss–Newton) inside every
     # subset step, starting from the DLT; the separate camera step is the paper's alternation
     separate_camera_step = not options.camera_in_blocks
+    # the best state seen: with the dynamic contour the correspondences move between
+    # iterations, so the cost (point to nearest outline point) is not monotone by construction
+    best = (history[0], solver.camera, solver.p.copy(), corr.copy())
+    patience, folds_at_tol = UNFOLD_PATIENCE, None
     for it in range(1, options.max_iterations + 1):
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
@@ -880,14 +890,25 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
                 cost = solver.cost()
         prev = history[-1]
         history.append(cost)
+        if cost < best[0]:
+            best = (cost, solver.camera, solver.p.copy(), corr.copy())
         if not ok:
             converged = True
             break
-        # converged: the cost stopped decreasing (relative tol) and, with the prior on, no
-        # triangle is folded (while one is, the prior still has work to do)
-        if prev - cost <= options.tol * max(prev, 1e-300) and not (solver.lam and solver.any_flipped()):
-            converged = True
-            break
+        # converged: the cost stopped decreasing (relative tol) -- unless, with the prior on,
+        # triangles are still folded: then up to UNFOLD_PATIENCE more iterations while the
+        # cost still falls and the folds do not grow, giving the prior time to unfold them
+        decrease = prev - cost
+        if decrease <= options.tol * max(prev, 1e-300):
+            n_folded = solver.n_flipped() if solver.lam else 0
+            if folds_at_tol is None:
+                folds_at_tol = n_folded
+            if decrease <= 0.0 or n_folded == 0 or n_folded > folds_at_tol or patience == 0:
+                converged = True
+                break
+            patience -= 1
+    cost, camera, p, corr = best
+    return camera, p, history, it, converged, corr
     return solver.camera, solver.p, history, it, converged, corr
 
 

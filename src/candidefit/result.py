@@ -71,7 +71,8 @@ class FitResult:
     prior : float
         ``g(T̂)`` (Eq. 9) at the solution.
     cost_history : tuple of float
-        Eq. 10 cost after each outer iteration.
+        Eq. 10 cost after each outer iteration. With the dynamic contour it can rise when
+        contour points move to other outline edges; the result is the lowest-cost state.
     iterations : int
     converged : bool
     time_s : float
