@@ -52,7 +52,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import InputError
-from .fitting import METHODS, fit_landmarks, get_method, prepare, FitOptions
+from .fitting import FitOptions, fit_landmarks, get_method, prepare
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
 from .subsets import LAMBDA_C_DEFAULT

@@ -31,14 +31,13 @@ from __future__ import annotations
 
 import math
 import time
-import warnings as _warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from . import cameras as cams
-from .errors import FitError, InputError
+from .errors import InputError
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
 from .prior import TopologyPrior
@@ -790,7 +789,6 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
             p0[:setup.n_shape] = fixed_shape
         res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam, lambda_eff)
     camera, p, history, iterations, converged, corr = res
-    K = p.size
     ks = setup.n_shape
     v_hat = model.vertices + (setup.basis @ p)
     if method.camera == "linear":
@@ -918,7 +916,6 @@ def _fit_linear(setup: FitSetup, f, options: FitOptions, p0: np.ndarray):
     shape fixed. Returns the 2D prediction in pixels in place of the correspondences."""
     model = setup.model
     vi = setup.vertex_indices
-    K = setup.basis.shape[2]
     ks = setup.n_shape
     V = model.vertices[vi]  # (n, 3)
     B = setup.basis[vi]  # (n, 3, K)

@@ -254,7 +254,7 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
 
 def _draw_parameters(rng: np.random.Generator, model: CandideModel, config: SyntheticConfig,
                      d_s: np.ndarray, d_a: np.ndarray, lim_s: np.ndarray, lim_a: np.ndarray):
-    ks, ka = model.n_shape_units, model.n_animation_units
+    ka = model.n_animation_units
     s = rng.uniform(-lim_s[:, 1], lim_s[:, 0]) / np.maximum(d_s, 1e-12)
     k = ka if config.active_action_units is None else min(int(config.active_action_units), ka)
     active = np.sort(rng.choice(ka, size=k, replace=False))
