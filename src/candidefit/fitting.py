@@ -450,6 +450,7 @@ class _Solver:
         self.mu = _MU0
         self.sweeps = 1
         self.last_cost = float("nan")
+        self._cols: dict = {}
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -503,7 +504,7 @@ class _Solver:
         return c + self.lam * self.prior_value() if self.lam else c
 
     # linearisation ---------------------------------------------------------------------------
-    def _normal_equations(self, with_camera: bool):
+    def _normal_equations(self, with_camera: bool, cost: float | None = None):
         setup = self.setup
         cam = self.camera
         x, Jx, Jc = cam.linearize(self.X)
@@ -512,6 +513,7 @@ class _Solver:
         J = np.hstack([Jc.reshape(r.size, -1), Jp]) if with_camera else Jp
         H = J.T @ J
         g = J.T @ r
+        known = cost
         cost = float(r @ r)
         if self.lam and setup.free_triangles.size:
             # ∂n/∂p = M1·∂e1/∂p + M2·∂e2/∂p per triangle, with M1 = −(I − nnᵀ)[e2]ₓ/‖c‖ and
@@ -530,18 +532,24 @@ class _Solver:
             nc = J.shape[1] - Jp.shape[1]
             H[nc:, nc:] += self.lam * (Jpr.T @ Jpr)
             g[nc:] += self.lam * (rp @ Jpr)
-        if self.lam:
+        if known is not None:
+            cost = known
+        elif self.lam:
             cost += self.lam * self.prior_value()  # over all triangles, moved or not
         return H, g, cost
 
     # iterations ------------------------------------------------------------------------------
-    def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool) -> bool:
+    def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool, cost: float | None = None) -> bool:
         """One outer iteration: linearise, sweep the blocks (columns of the free vector),
-        accept the step if it lowers Eq. 10. Returns False if no decrease could be found."""
-        H, g, cost = self._normal_equations(with_camera)
+        accept the step if it lowers Eq. 10. ``cost``: Eq. 10 at the current state, if the caller
+        knows it. Returns False if no decrease could be found."""
+        H, g, cost = self._normal_equations(with_camera, cost)
         cam = self.camera
         nc = cam.n_params if with_camera else 0
-        cols = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
+        key = (id(blocks), nc)
+        cols = self._cols.get(key)
+        if cols is None:
+            cols = self._cols[key] = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
         diag = np.diag(H)
         floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
         damps = [diag[c] for c in cols]
@@ -879,7 +887,8 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     for it in range(1, options.max_iterations + 1):
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
-        ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks)
+        known = None if separate_camera_step else history[-1]  # Eq. 10 at the current state
+        ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks, cost=known)
         cost = solver.last_cost if ok else history[-1]
         if dynamic:
             moved = _update_contour(corr, setup, solver.camera, solver.p, f)
