@@ -129,7 +129,9 @@ def bench(
     m = load_model(model)
     out = run_benchmark(m, faces, seed, methods, repeat)
     if eos_bench:
-        shared = Path(__file__).resolve().parents[2].parent / "shared"
+        from .paths import shared_dir
+
+        shared = shared_dir()
         out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
         if out["eos"] is None:
             typer.echo("candidefit: warning: eos-py is not installed; skipping the eos comparison", err=True)

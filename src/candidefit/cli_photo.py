@@ -245,7 +245,9 @@ def find_demo_images() -> Path:
     candidates = []
     if os.environ.get("CANDIDEFIT_SHARED"):
         candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
-    candidates += [Path(__file__).resolve().parents[2].parent / "shared" / "images",
+    from .paths import shared_dir
+
+    candidates += [shared_dir() / "images",
                    Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):

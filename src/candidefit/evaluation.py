@@ -99,7 +99,9 @@ IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", 
 
 def default_images_dir() -> Path:
     """``../shared/images`` relative to the repository root."""
-    return Path(__file__).resolve().parents[2].parent / "shared" / "images"
+    from .paths import shared_dir
+
+    return shared_dir() / "images"
 
 
 # ------------------------------------------------------------------------------------------

@@ -546,7 +546,7 @@ class _Solver:
         H, g, cost = self._normal_equations(with_camera, cost)
         cam = self.camera
         nc = cam.n_params if with_camera else 0
-        key = (id(blocks), nc)
+        key = (nc,) + tuple(id(b) for b in blocks)  # the block arrays live in the cached setup
         cols = self._cols.get(key)
         if cols is None:
             cols = self._cols[key] = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]

@@ -662,8 +662,9 @@ def user_model_path() -> Path:
 
 
 def _repo_shared_path() -> Path:
-    # src/candidefit/model.py -> repository root is parents[2]; shared/ lies beside the checkout
-    return Path(__file__).resolve().parents[2].parent / "shared" / "candide3" / MODEL_FILENAME
+    from .paths import shared_dir
+
+    return shared_dir() / "candide3" / MODEL_FILENAME
 
 
 def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
