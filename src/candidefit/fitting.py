@@ -156,8 +156,9 @@ class FitOptions:
     tol : float
         Stop when the cost decreases by less than ``tol`` times its value in one outer
         iteration (and, with the prior on, no triangle is folded).
-    inner_iterations : int
-        Gauss–Newton steps per subset and outer iteration.
+    sweeps : int
+        Passes over the subsets per linearisation (default 1; more passes move towards the
+        joint solution and were measured to raise the 3D error).
     scale_invariant : bool
         Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
         whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
@@ -179,7 +180,6 @@ class FitOptions:
     principal_point: tuple[float, float] | None = None
     max_iterations: int = 100
     tol: float = 3e-2
-    inner_iterations: int = 1
     camera_in_blocks: bool = True
     sweeps: int = 1
     scale_invariant: bool = True
@@ -198,8 +198,8 @@ class FitOptions:
             raise InputError(f"--contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}")
         if self.focal_length is not None and not (math.isfinite(self.focal_length) and self.focal_length > 0):
             raise InputError(f"--focal-length must be a positive number, got {self.focal_length}")
-        if self.max_iterations < 1 or self.inner_iterations < 1:
-            raise InputError("iteration counts must be at least 1")
+        if self.max_iterations < 1 or self.sweeps < 1:
+            raise InputError("max_iterations and sweeps must be at least 1")
         return replace(self, method=m.name)
 
 
@@ -244,6 +244,7 @@ class FitSetup:
     free_triangles: np.ndarray | None = None
     contour_candidates: tuple | None = None
     free_basis: np.ndarray | None = None
+    spans_3d: bool = True
     free_de12_t: np.ndarray | None = None
 
     @property
@@ -329,8 +330,9 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
-                     contour_candidates=_contour_candidates(model, outline, vi, contour),
+                     contour_candidates=_contour_candidates(model, basis, outline, vi, contour),
                      free_basis=np.ascontiguousarray(basis[:, :, free]),
+                     spans_3d=_spans_3d(model.vertices[vi]),
                      free_triangles=tri_free,
                      free_de12_t=np.ascontiguousarray(np.concatenate(
                          [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
@@ -374,7 +376,7 @@ def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
     return ex * ex + ey * ey, t
 
 
-def _contour_candidates(model: CandideModel, outline_edges: np.ndarray, vertex_indices: np.ndarray,
+def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: np.ndarray, vertex_indices: np.ndarray,
                         contour: np.ndarray):
     """Static part of the dynamic contour: the outline vertices, the edges in their numbering,
     and which edges each contour point may slide on (those on its side of the face; the chin
@@ -384,7 +386,6 @@ def _contour_candidates(model: CandideModel, outline_edges: np.ndarray, vertex_i
     side_v = model.vertices[vertex_indices[idx], 0]
     edge_x = model.vertices[outline_edges].mean(axis=1)[:, 0]
     allowed = (np.sign(side_v)[:, None] * edge_x[None, :] >= -0.05) | (np.abs(side_v)[:, None] < 0.05)
-    basis = np.hstack([model.S, model.A]).reshape(model.n_vertices, 3, -1)
     return idx, ov, local.reshape(-1, 2), allowed, model.vertices[ov], np.ascontiguousarray(basis[ov])
 
 
@@ -456,8 +457,8 @@ class _Solver:
     # state -----------------------------------------------------------------------------------
     def refresh(self) -> None:
         """Recompute the model points, their basis and the edges from ``p`` and the correspondences."""
-        self.X, self.B = self.corr.points_and_basis(self.setup, self.p)
-        self.B_free = np.ascontiguousarray(self.B[:, :, self.setup.free])
+        self.X, B = self.corr.points_and_basis(self.setup, self.p)
+        self.B_free = np.ascontiguousarray(B[:, :, self.setup.free])
         self.p_fixed = self.p.copy()
         self.p_fixed[self.setup.free] = 0.0
         self.has_fixed = bool(np.any(self.p_fixed))
@@ -636,16 +637,18 @@ class _Solver:
 # Camera initialisation
 # ------------------------------------------------------------------------------------------
 
+def _spans_3d(points: np.ndarray) -> bool:
+    """Whether points (n, 3) span 3D: smallest singular value of the centred set above 1e-6
+    of the largest."""
+    if len(points) < 4:
+        return False
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(sv[2] > 1e-6 * sv[0])
+
+
 def _check_not_coplanar(setup: FitSetup) -> None:
-    """The DLT needs model points that span 3D; the neutral feature-point vertices of a scheme
-    are checked once (cached with the setup)."""
-    ok = setup.__dict__.get("_spans_3d")
-    if ok is None:
-        V = setup.model.vertices[setup.vertex_indices]
-        sv = np.linalg.svd(V - V.mean(axis=0), compute_uv=False) if len(V) >= 3 else np.zeros(3)
-        ok = bool(sv.size == 3 and sv[2] > 1e-6 * sv[0])
-        object.__setattr__(setup, "_spans_3d", ok)
-    if not ok:
+    """The DLT needs model points that span 3D (checked once per setup, :func:`_spans_3d`)."""
+    if not setup.spans_3d:
         raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
                          "plane; the projective camera (DLT) cannot be estimated")
 
