@@ -6,7 +6,6 @@ stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no t
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from pathlib import Path
@@ -14,6 +13,8 @@ from typing import Optional
 
 import typer
 
+from .cli_common import JsonOpt, ModelOpt
+from .cli_common import print_json as _print_json
 from .errors import CandidefitError, InputError
 
 app = typer.Typer(
@@ -26,13 +27,6 @@ app = typer.Typer(
 model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True)
 app.add_typer(model_app, name="model")
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: see 'candidefit info').")
-JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
-
-
-def _print_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
-    sys.stdout.flush()
 
 
 @app.command()

@@ -10,7 +10,6 @@ beside an image; ``dlib``: every detected face); warning lines (unreadable image
 
 from __future__ import annotations
 
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -85,10 +84,10 @@ def evaluate(
             err.print(f"wrote {len(written)} files to {output}")
     s = result.summary
     if json_out:
+        from .cli_common import print_json
         from .result import _clean
 
-        sys.stdout.write(json.dumps(_clean(s), indent=2, allow_nan=False) + "\n")
-        sys.stdout.flush()
+        print_json(_clean(s))
         return
     from rich.table import Table
 

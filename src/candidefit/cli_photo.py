@@ -15,15 +15,15 @@ if it failed), for several inputs ``{"images": [per-image object, ...]}``.
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import List, Optional, Tuple
 
 import typer
 
+from .cli_common import JsonOpt, ModelOpt
+from .cli_common import print_json as _print_json
 from .errors import CandidefitError, InputError
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
@@ -31,8 +31,6 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: see 'candidefit info').")
-JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 MethodOpt = typer.Option("DLT-S-lambda", "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")
 LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
@@ -45,11 +43,6 @@ CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more
 
 def _error(message) -> None:
     typer.echo(f"candidefit: error: {message}", err=True)
-
-
-def _print_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
-    sys.stdout.flush()
 
 
 def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour) -> dict:
