@@ -21,14 +21,12 @@ from candidefit.detect import (  # noqa: E402
     select_by_overlap,
 )
 from candidefit.errors import InputError  # noqa: E402
+from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
 
 
 def read_pts(path: Path) -> np.ndarray:
-    """68 ``x y`` rows between ``{`` and ``}`` of an iBUG .pts file."""
-    body = path.read_text().split("{", 1)[1].split("}", 1)[0]
-    pts = np.array(body.split(), dtype=float).reshape(-1, 2)
-    assert pts.shape == (68, 2)
-    return pts
+    """The 68 annotated points of an iBUG .pts file."""
+    return read_landmarks(path, n_points=68)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +57,7 @@ def test_landmarks_match_annotation(shared_dir, detections, name, bound):
     ref = read_pts(shared_dir / "images" / (Path(name).stem + ".pts"))
     det = select_by_overlap(detections[name], ref)
     assert det is not None and det.scheme == "ibug68" and det.landmarks.shape == (68, 2)
-    iod = np.linalg.norm(ref[36] - ref[45])
+    iod = inter_ocular_distance(ref)
     err = np.linalg.norm(det.landmarks - ref, axis=1) / iod
     assert err.mean() < bound
     assert np.median(err) < bound
