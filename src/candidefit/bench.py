@@ -25,6 +25,16 @@ PROPOSED = "DLT-S-lambda"
 REFERENCE = "A6-WP"
 
 
+def _best_ms(fn, repeat: int):
+    """Fastest of ``repeat`` calls of ``fn`` in milliseconds, and the last call's result."""
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1000.0, out
+
+
 def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: float = 1.0):
     """``n`` seeded synthetic faces of the evaluation protocol (:mod:`candidefit.synthetic`,
     default :class:`~candidefit.synthetic.SyntheticConfig`): iBUG-68 landmarks (68, 2) of
@@ -60,12 +70,9 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
             fit_landmarks(faces[0], scheme, model, method=name, image_size=(640, 480))  # warm-up
             times, mses, flips = [], [], []
             for f in faces:
-                best = float("inf")
-                for _ in range(repeat):
-                    t0 = time.perf_counter()
-                    r = fit_landmarks(f, scheme, model, method=name, image_size=(640, 480))
-                    best = min(best, time.perf_counter() - t0)
-                times.append(best * 1000.0)
+                ms, r = _best_ms(lambda: fit_landmarks(f, scheme, model, method=name, image_size=(640, 480)),
+                                 repeat)
+                times.append(ms)
                 mses.append(r.mse_px2)
                 flips.append(r.e_flip)
             times.sort()
@@ -114,22 +121,14 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     contour = eos.fitting.ContourLandmarks.load(str(eos_dir / "ibug_to_sfm.txt"))
     model_contour = eos.fitting.ModelContour.load(str(eos_dir / "sfm_model_contours.json"))
 
-    def best_of(fn):
-        best = float("inf")
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            fn()
-            best = min(best, time.perf_counter() - t0)
-        return best * 1000.0
-
     t_eos, t_ours = [], []
     with threadpool_limits(limits=1):
         for f in faces:
             lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
             w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
-            t_eos.append(best_of(lambda: eos.fitting.fit_shape_and_pose(
-                morph, lms, mapper, w, h, edges, contour, model_contour)))
+            t_eos.append(_best_ms(lambda: eos.fitting.fit_shape_and_pose(
+                morph, lms, mapper, w, h, edges, contour, model_contour), repeat)[0])
             fit_landmarks(f, scheme, model)
-            t_ours.append(best_of(lambda: fit_landmarks(f, scheme, model)))
+            t_ours.append(_best_ms(lambda: fit_landmarks(f, scheme, model), repeat)[0])
     return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}
