@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from candidefit.prior import (TopologyPrior, e_flip, e_flipw, topology_prior, triangle_areas,
-                              triangle_normals)
+from candidefit.prior import (PRIORS, TopologyPrior, e_flip, e_flipw, make_prior, topology_prior,
+                              triangle_areas, triangle_normals)
 
 
 @pytest.fixture(scope="module")
@@ -45,25 +45,63 @@ def test_prior_jacobian_matches_finite_differences(prior):
     assert np.max(np.abs(J - J_fd)) < 1e-6 * max(1.0, np.max(np.abs(J)))
 
 
-def test_solver_prior_jacobian_matches_finite_differences(model):
-    """The fitter's own per-triangle form of ∂n/∂p (M1·∂e1 + M2·∂e2)."""
-    from candidefit.fitting import FitOptions, _cross, _skew, prepare
+@pytest.mark.parametrize("name", sorted(PRIORS))
+def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
+    """The solver's own linearisation (PriorTerm.linearise on the setup's edge derivatives,
+    as _Solver._normal_equations calls it) against central differences of its residuals."""
+    from candidefit.fitting import FitOptions, prepare
     from candidefit.landmarks import get_scheme
 
     setup = prepare(model, get_scheme("ibug68", model), FitOptions())
+    term = make_prior(name, model.vertices, model.triangles, angle_deg=30.0)
     rng = np.random.default_rng(2)
-    p = rng.normal(0, 0.02, 79)
+    # large enough that some triangles turn past 30 degrees (the hinge is active)
+    p = rng.normal(0, 0.3, 79)
     tri = setup.free_triangles
-    e1, e2 = (e[tri] for e in setup.prior.edges(p))
-    c = _cross(e1, e2)
-    nrm = np.linalg.norm(c, axis=1)
-    n = c / nrm[:, None]
-    Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
-    de1_t, de2_t = setup.free_de12_t[:, :3], setup.free_de12_t[:, 3:]
-    J = (-Pn @ _skew(e2) @ de1_t + Pn @ _skew(e1) @ de2_t).reshape(-1, setup.free.size)
-    full = setup.prior.residuals_and_jacobian(p, setup.free)[1]
-    rows = (3 * tri[:, None] + np.arange(3)).ravel()
-    assert np.allclose(J, full[rows], atol=1e-12)
+    e1, e2 = setup.prior.edges(p)
+    r, J = term.linearise(e1, e2, tri, setup.free_de12_t)
+    assert np.allclose(r, term.residuals(e1, e2, tri))
+    assert np.any(r != 0)
+    h = 1e-6
+    J_fd = np.empty_like(J)
+    for k, i in enumerate(setup.free):
+        e = np.zeros(79)
+        e[i] = h
+        rp = term.residuals(*setup.prior.edges(p + e), tri)
+        rm = term.residuals(*setup.prior.edges(p - e), tri)
+        J_fd[:, k] = (rp - rm) / (2 * h)
+    assert np.max(np.abs(J - J_fd)) < 1e-5 * max(1.0, np.max(np.abs(J)))
+
+
+def test_normals_term_is_eq9(model, prior):
+    term = make_prior("normals", model.vertices, model.triangles)
+    p = np.random.default_rng(4).normal(0, 0.1, 79)
+    assert term.value(*prior.edges(p)) == pytest.approx(prior.value(p), rel=1e-12)
+    assert term.n_flipped(*prior.edges(p)) == prior.measures(p)[1]
+
+
+def test_turn_hinge_is_zero_below_its_angle_and_quadratic_past_it():
+    V = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
+    T = np.array([[0, 1, 2]])
+    term = make_prior("turn-hinge", V, T, angle_deg=60.0)
+    e1 = np.array([[1.0, 0, 0]])
+
+    def tilted(deg):  # the triangle rotated about its x edge by deg degrees
+        a = np.radians(deg)
+        return np.array([[0.0, np.cos(a), np.sin(a)]])
+
+    assert term.value(e1, tilted(59.0)) == 0.0
+    assert term.value(e1, tilted(90.0)) == pytest.approx(0.25)  # (cos 60 - cos 90)^2
+    assert term.value(e1, tilted(120.0)) == pytest.approx(1.0)
+    assert term.n_flipped(e1, tilted(89.0)) == 0 and term.n_flipped(e1, tilted(91.0)) == 1
+
+
+def test_area_normals_weights_average_one(model):
+    term = make_prior("area-normals", model.vertices, model.triangles)
+    assert np.mean(term.w ** 2) == pytest.approx(1.0)
+    assert term.value(*TopologyPrior.from_basis(model.vertices, model.triangles,
+                                                np.hstack([model.S, model.A])).edges(np.zeros(79))) \
+        == pytest.approx(0.0, abs=1e-24)
 
 
 def test_e_flip_counts_exactly():

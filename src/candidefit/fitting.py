@@ -40,7 +40,7 @@ from . import cameras as cams
 from .errors import InputError
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
-from .prior import TopologyPrior
+from .prior import PRIORS, PriorTerm, TopologyPrior, make_prior
 from .result import FitResult
 from .subsets import LAMBDA_C_DEFAULT, SubsetSplit, split_parameters
 
@@ -159,6 +159,13 @@ class FitOptions:
     sweeps : int
         Passes over the subsets per linearisation (default 1; more passes move towards the
         joint solution and were measured to raise the 3D error).
+    prior : str
+        Which topology prior ``g`` the methods with a prior add (a key of
+        :data:`candidefit.prior.PRIORS`): ``normals`` is the paper's Eq. 9,
+        ``area-normals`` Eq. 9 weighted by the neutral triangle areas, ``turn-hinge`` a
+        penalty only on normals turned past ``prior_angle`` (see docs/estimator.md).
+    prior_angle : float
+        The free turn ``θ₀`` (degrees, in (0, 90]) of the ``turn-hinge`` prior.
     scale_invariant : bool
         Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
         whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
@@ -183,6 +190,8 @@ class FitOptions:
     camera_in_blocks: bool = True
     sweeps: int = 1
     scale_invariant: bool = True
+    prior: str = "normals"
+    prior_angle: float = 60.0
 
     def validated(self) -> "FitOptions":
         m = get_method(self.method)
@@ -198,6 +207,10 @@ class FitOptions:
             raise InputError(f"--contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}")
         if self.focal_length is not None and not (math.isfinite(self.focal_length) and self.focal_length > 0):
             raise InputError(f"--focal-length must be a positive number, got {self.focal_length}")
+        if self.prior not in PRIORS:
+            raise InputError(f"--prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        if not (0.0 < self.prior_angle <= 90.0):
+            raise InputError(f"--prior-angle must be in (0, 90] degrees, got {self.prior_angle}")
         if self.max_iterations < 1 or self.sweeps < 1:
             raise InputError("max_iterations and sweeps must be at least 1")
         return replace(self, method=m.name)
@@ -412,22 +425,6 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
 # Least squares (Eq. 10), block by block
 # ------------------------------------------------------------------------------------------
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]ₓ`` (…, 3, 3) with ``[v]ₓ·w = v × w``."""
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
-    return K
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 class _Solver:
     """Minimises Eq. 10: Gauss–Newton outer iterations, each sweeping the blocks in turn.
 
@@ -441,8 +438,11 @@ class _Solver:
     damping ``μ`` grows tenfold and the sweep is repeated (Levenberg–Marquardt).
     """
 
-    def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p):
+    def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
+                 prior: PriorTerm | None = None):
         self.setup = setup
+        self.term = prior if prior is not None else make_prior("normals", setup.model.vertices,
+                                                                setup.model.triangles)
         self.f = f
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
@@ -486,18 +486,15 @@ class _Solver:
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
-        c = _cross(self.e1, self.e2)
-        return int(np.count_nonzero(np.einsum("ij,ij->i", c, self.setup.prior.n_bar) < 0.0))
+        return self.term.n_flipped(self.e1, self.e2)
 
     def landmark_cost(self, camera=None, X=None) -> float:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
         return float(np.einsum("ij,ij->", d, d))
 
     def prior_value(self, e1=None, e2=None) -> float:
-        c = _cross(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
-        n = c / np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)[:, None]
-        d = n - self.setup.prior.n_bar
-        return float(np.einsum("ij,ij->", d, d))
+        """The prior ``g`` (the chosen :class:`~candidefit.prior.PriorTerm`) over all triangles."""
+        return self.term.value(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
 
     def cost(self) -> float:
         """Eq. 10 at the current state."""
@@ -517,19 +514,9 @@ class _Solver:
         known = cost
         cost = float(r @ r)
         if self.lam and setup.free_triangles.size:
-            # ∂n/∂p = M1·∂e1/∂p + M2·∂e2/∂p per triangle, with M1 = −(I − nnᵀ)[e2]ₓ/‖c‖ and
-            # M2 = (I − nnᵀ)[e1]ₓ/‖c‖ (c = e1 × e2, [v]ₓ the cross-product matrix)
-            tri = setup.free_triangles
-            e1, e2 = self.e1[tri], self.e2[tri]
-            c = _cross(e1, e2)
-            nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
-            n = c / nrm[:, None]
-            rp = (n - setup.prior.n_bar[tri]).ravel()
-            Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
-            K = np.empty((tri.size, 3, 6))  # [−[e2]ₓ | [e1]ₓ]
-            K[:, :, :3] = -_skew(e2)
-            K[:, :, 3:] = _skew(e1)
-            Jpr = ((Pn @ K) @ setup.free_de12_t).reshape(-1, setup.free.size)  # (3T_f, F)
+            # the prior's residuals and analytic Jacobian over the triangles the free
+            # parameters move (candidefit.prior.PriorTerm.linearise)
+            rp, Jpr = self.term.linearise(self.e1, self.e2, setup.free_triangles, setup.free_de12_t)
             nc = J.shape[1] - Jp.shape[1]
             H[nc:, nc:] += self.lam * (Jpr.T @ Jpr)
             g[nc:] += self.lam * (rp @ Jpr)
@@ -863,7 +850,9 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    solver = _Solver(setup, f, lambda_eff, corr, camera, p)
+    term = make_prior(options.prior, setup.model.vertices, setup.model.triangles,
+                      angle_deg=options.prior_angle)
+    solver = _Solver(setup, f, lambda_eff, corr, camera, p, term)
     solver.sweeps = options.sweeps
     history = [solver.cost()]
     converged = False

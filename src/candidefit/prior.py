@@ -11,6 +11,7 @@ parameters, every triangle edge is too, and the normals' derivatives are closed-
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,14 @@ __all__ = [
     "TopologyPrior",
     "e_flip",
     "e_flipw",
+    "PriorTerm",
+    "NormalsPrior",
+    "AreaNormalsPrior",
+    "TurnHingePrior",
+    "PRIORS",
+    "make_prior",
+    "normal_jacobian",
+    "unit_normals_from_edges",
 ]
 
 
@@ -156,3 +165,193 @@ class TopologyPrior:
         dn = (dc - nvec[None] * np.sum(dc * nvec[None], axis=2, keepdims=True)) / nrm[None]
         J = dn.reshape(dn.shape[0], -1).T  # (3T, m)
         return (nvec - self.n_bar).ravel(), J
+
+
+# ------------------------------------------------------------------------------------------
+# The prior terms the solver can use (FitOptions.prior)
+# ------------------------------------------------------------------------------------------
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]ₓ`` (…, 3, 3) with ``[v]ₓ·w = v × w``."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
+    """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""
+    c = _cross(e1, e2)
+    nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
+    return c / nrm[:, None], nrm
+
+
+def normal_jacobian(e1: np.ndarray, e2: np.ndarray, de12_t: np.ndarray):
+    """Unit normals and their derivatives ``∂n/∂p`` per triangle.
+
+    ``∂n/∂p = (I − nnᵀ)/‖c‖ · (−[e2]ₓ ∂e1/∂p + [e1]ₓ ∂e2/∂p)``, ``c = e1 × e2``.
+
+    Parameters
+    ----------
+    e1, e2 : ndarray (T, 3)
+        Edges of the deformed triangles.
+    de12_t : ndarray (T, 6, F)
+        ``[∂e1/∂p; ∂e2/∂p]`` per triangle and parameter.
+
+    Returns
+    -------
+    n : ndarray (T, 3)
+    dn : ndarray (T, 3, F)
+    """
+    n, nrm = unit_normals_from_edges(e1, e2)
+    Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
+    K = np.empty((e1.shape[0], 3, 6))  # [−[e2]ₓ | [e1]ₓ]
+    K[:, :, :3] = -_skew(e2)
+    K[:, :, 3:] = _skew(e1)
+    return n, (Pn @ K) @ de12_t
+
+
+class PriorTerm:
+    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` over the deformed triangles, as least-squares
+    residuals ``r`` with their analytic Jacobian, for the Gauss–Newton solver of Eq. 10.
+
+    Subclasses implement :meth:`residuals` and :meth:`linearise`; the fold count
+    (``e_flip``, Eq. of :func:`e_flip`) is common to all. Triangles are given by their edges
+    ``e1, e2`` (T, 3) (of ``v̂ = v̄ + S·s + A·a``); ``tri`` selects a subset of them.
+
+    Attributes
+    ----------
+    n_bar : ndarray (T, 3)
+        Neutral unit normals ``n(T̄_k)``.
+    area_bar : ndarray (T,)
+        Neutral triangle areas.
+    """
+
+    name = ""
+    #: Keyword parameters of the constructor (beyond the neutral mesh), see :func:`make_prior`.
+    parameters: tuple[str, ...] = ()
+
+    def __init__(self, n_bar: np.ndarray, area_bar: np.ndarray):
+        self.n_bar = np.asarray(n_bar, dtype=float)
+        self.area_bar = np.asarray(area_bar, dtype=float)
+
+    def residuals(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray | None = None) -> np.ndarray:
+        """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``."""
+        raise NotImplementedError
+
+    def linearise(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray, de12_t: np.ndarray):
+        """Residuals ``r`` of the triangles ``tri`` and their Jacobian ``∂r/∂p`` (len(r), F),
+        given the edge derivatives ``de12_t`` (len(tri), 6, F)."""
+        raise NotImplementedError
+
+    def value(self, e1: np.ndarray, e2: np.ndarray) -> float:
+        """``g = ‖r‖²`` over all triangles."""
+        r = self.residuals(e1, e2)
+        return float(r @ r)
+
+    def n_flipped(self, e1: np.ndarray, e2: np.ndarray) -> int:
+        """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°)."""
+        c = _cross(e1, e2)
+        return int(np.count_nonzero(np.einsum("ij,ij->i", c, self.n_bar) < 0.0))
+
+    def _select(self, e1, e2, tri):
+        if tri is None:
+            return e1, e2, self.n_bar, self.area_bar
+        return e1[tri], e2[tri], self.n_bar[tri], self.area_bar[tri]
+
+
+class NormalsPrior(PriorTerm):
+    """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``, residuals ``r_k = n̂_k − n̄_k``
+    (3 per triangle), Jacobian ``∂n̂_k/∂p`` (:func:`normal_jacobian`)."""
+
+    name = "normals"
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        return (unit_normals_from_edges(e1, e2)[0] - nb).ravel()
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        return (n - nb).ravel(), dn.reshape(-1, de12_t.shape[2])
+
+
+class AreaNormalsPrior(PriorTerm):
+    """Eq. 9 weighted by the neutral triangle areas: ``g = Σ_k (Ā_k/mean Ā)·‖n̂_k − n̄_k‖²``;
+    residuals ``r_k = √(Ā_k/mean Ā)·(n̂_k − n̄_k)`` (the weights are constants, so
+    ``∂r_k/∂p = √(Ā_k/mean Ā)·∂n̂_k/∂p``). Small triangles (eyelids, lips) turn more freely."""
+
+    name = "area-normals"
+
+    def __init__(self, n_bar, area_bar):
+        super().__init__(n_bar, area_bar)
+        self.w = np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300))
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        w = self.w if tri is None else self.w[tri]
+        return ((unit_normals_from_edges(e1, e2)[0] - nb) * w[:, None]).ravel()
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        w = self.w[tri]
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        return ((n - nb) * w[:, None]).ravel(), (dn * w[:, None, None]).reshape(-1, de12_t.shape[2])
+
+
+class TurnHingePrior(PriorTerm):
+    """A prior on folding itself: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²``, zero for every
+    triangle whose normal turned by less than ``θ₀`` from the neutral one and growing
+    quadratically past it (a fold is a turn past 90°). Residuals
+    ``r_k = max(0, cos θ₀ − n̂_k·n̄_k)`` (one per triangle), Jacobian ``−n̄_kᵀ ∂n̂_k/∂p`` where
+    ``r_k > 0``, else 0 (the squared hinge is continuously differentiable).
+
+    Parameters
+    ----------
+    angle_deg : float
+        The free turn ``θ₀``, degrees in (0, 90].
+    """
+
+    name = "turn-hinge"
+    parameters = ("angle_deg",)
+
+    def __init__(self, n_bar, area_bar, angle_deg: float = 60.0):
+        super().__init__(n_bar, area_bar)
+        self.angle_deg = float(angle_deg)
+        self.cos0 = math.cos(math.radians(self.angle_deg))
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n = unit_normals_from_edges(e1, e2)[0]
+        return np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
+        active = r > 0.0
+        J = -np.einsum("ij,ijk->ik", nb, dn)
+        J[~active] = 0.0
+        return np.where(active, r, 0.0), J
+
+
+#: The prior terms by name (``FitOptions.prior``).
+PRIORS: dict[str, type[PriorTerm]] = {c.name: c for c in (NormalsPrior, AreaNormalsPrior, TurnHingePrior)}
+
+
+def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) -> PriorTerm:
+    """The prior term ``name`` (a key of :data:`PRIORS`) for the neutral mesh ``v_bar``.
+
+    ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) go
+    to its constructor; the others are ignored."""
+    cls = PRIORS[name]
+    kw = {k: v for k, v in params.items() if k in cls.parameters}
+    return cls(triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), **kw)
