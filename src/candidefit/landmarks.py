@@ -3,8 +3,10 @@
 A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al.: the pairs (feature point ``i``,
 CANDIDE-3 vertex ``v_i``) whose 2D positions ``f_i`` the fit matches with the projected vertices.
 Built-in schemes are :func:`ibug68` (the 68-point iBUG / 300-W markup), :func:`ibug49` (its 49
-inner points, the MUCT/300-W subset used in the paper) and :func:`all_vertices` (every used vertex
-is a feature point, for synthetic data). :func:`get_scheme` also reads a scheme from a CSV file.
+inner points, the MUCT/300-W subset used in the paper), :func:`muct68` (the first 68 points of the
+MUCT markup, the paper's data set) and :func:`all_vertices` (every used vertex is a feature point,
+for synthetic data). :meth:`LandmarkScheme.restricted` drops the pairs of unavailable points (a
+per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file.
 
 Landmark files are read by :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and written by
 :func:`write_pts`; every malformed file raises :class:`~candidefit.errors.InputError` naming the
@@ -34,12 +36,14 @@ __all__ = [
     "LandmarkScheme",
     "ibug68",
     "ibug49",
+    "muct68",
     "all_vertices",
     "get_scheme",
     "read_scheme_csv",
     "SCHEME_NAMES",
     "IBUG68_NAMES",
     "IBUG49_FROM_IBUG68",
+    "MUCT68_NAMES",
     "read_landmarks",
     "write_pts",
     "format_pts",
@@ -150,6 +154,34 @@ class LandmarkScheme:
         keep = ~self.contour
         return LandmarkScheme(f"{self.name}-nocontour", self.n_points, self.point_indices[keep],
                               self.vertex_indices[keep], self.contour[keep], self.point_names)
+
+    def restricted(self, available) -> "LandmarkScheme":
+        """The same scheme without the pairs whose feature point is unavailable.
+
+        A per-face sub-scheme: a MUCT point at ``0,0`` (occluded, out of view) has no position,
+        so its pair leaves the set ``I`` for that face (and the estimable parameters and the
+        subsets ``U_k`` are those of the remaining pairs).
+
+        Parameters
+        ----------
+        available : array_like of bool, shape (n_points,)
+            True for the points the face has.
+
+        Returns
+        -------
+        LandmarkScheme
+            ``self`` when every paired point is available; else the same name, ``n_points``
+            and point names, with the unavailable points' pairs removed.
+        """
+        ok = np.asarray(available, dtype=bool).reshape(-1)
+        if ok.size != self.n_points:
+            raise InputError(f"scheme {self.name!r}: availability mask of {ok.size} points for "
+                             f"{self.n_points}")
+        keep = ok[self.point_indices]
+        if keep.all():
+            return self
+        return LandmarkScheme(self.name, self.n_points, self.point_indices[keep], self.vertex_indices[keep],
+                              self.contour[keep], self.point_names)
 
     def vertex_of(self, point: int) -> int | None:
         """The vertex paired with feature point ``point``, or None if it has none."""
@@ -276,6 +308,69 @@ def ibug49() -> LandmarkScheme:
     return LandmarkScheme("ibug49", 49, p49, full.vertex_indices[keep], np.zeros(p49.size, bool), names)
 
 
+def _muct68_names() -> tuple[str, ...]:
+    side = lambda i: "viewer's left" if i < 7 else "chin" if i == 7 else "viewer's right"  # noqa: E731
+    n = [f"outline {i} ({side(i)}" + (", temple)" if i in (0, 14) else ", mouth line)" if i in (3, 11)
+                                       else ")") for i in range(15)]
+    for brow in ("right", "left"):
+        n += [f"{brow} brow {k}" for k in ("outer", "outer top", "inner top", "inner", "inner lower",
+                                           "outer lower")]
+    for eye in ("left", "right"):
+        n += [f"{eye} eye {k}" for k in ("outer corner", "top", "inner corner", "bottom", "pupil")]
+    n += ["nose left top", "nose left middle", "nose left ala top", "nose left ala bottom", "nose base",
+          "nose right ala bottom", "nose right ala top", "nose right middle", "nose right top",
+          "left nostril", "right nostril"]
+    n += ["outer lip left corner", "outer upper lip left", "upper lip left peak", "upper lip top",
+          "upper lip right peak", "outer upper lip right", "outer lip right corner",
+          "outer lower lip right", "lower lip right", "lower lip bottom", "lower lip left",
+          "outer lower lip left"]
+    n += ["inner lower lip left", "inner lower lip middle", "inner lower lip right",
+          "inner upper lip right", "inner upper lip middle", "inner upper lip left", "between the lips",
+          "nose tip"]
+    return tuple(n)
+
+
+#: Names of the first 68 MUCT points (0-based; "left"/"right" as seen by the viewer, MUCT's
+#: convention, so "left eye" is the subject's right eye, at negative model x).
+MUCT68_NAMES: tuple[str, ...] = _muct68_names()
+
+# The MUCT-68 <-> CANDIDE-3 table: (MUCT point, vertex), viewer's left = subject's right =
+# negative model x. Checked on the mean frontal MUCT shape and the mesh's front view, against
+# what the units move, and by fits to the 500 frontal MUCT faces (docs/landmarks.md, "The
+# muct68 table"). Pupils (31, 36), the brows' inner top/lower points (17, 19, 23, 25), the
+# nose's side and alar-top points (37-39, 43-45), the lower lip's outer side points (55, 59),
+# the point between the lips (66) and the odd outline points (1, 3, 5, 9, 11, 13) have no vertex.
+_MUCT68_PAIRS: tuple[tuple[int, int], ...] = (
+    # face outline (contour points; they slide along the silhouette)
+    (0, 62), (2, 61), (4, 63), (6, 65), (7, 10), (8, 32), (10, 30), (12, 28), (14, 29),
+    # brows: viewer's right (15-20) = subject's left = +x; outer end, top, inner end, lower edge
+    (15, 15), (16, 16), (18, 17), (20, 18),
+    (21, 48), (22, 49), (24, 50), (26, 51),
+    # eyes: corners and lid margins (the vertices the eyelid units move)
+    (27, 53), (28, 54), (29, 56), (30, 55),
+    (32, 20), (33, 21), (34, 23), (35, 22),
+    # nose: alae, nostrils, subnasale, tip
+    (40, 59), (41, 6), (42, 26), (46, 76), (47, 75), (67, 5),
+    # outer lip
+    (48, 64), (49, 80), (50, 66), (51, 7), (52, 33), (53, 79), (54, 31), (56, 85), (57, 8), (58, 86),
+    # inner lip
+    (60, 84), (61, 40), (62, 83), (63, 81), (64, 87), (65, 82),
+)
+_MUCT_OUTLINE = range(15)
+
+
+def muct68() -> LandmarkScheme:
+    """The first 68 points of the MUCT markup (0-based) paired with CANDIDE-3 vertices.
+
+    Returns
+    -------
+    LandmarkScheme
+        47 pairs, 9 of them face-outline (contour) points.
+    """
+    p, v = np.array(_MUCT68_PAIRS, dtype=np.int64).T
+    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES)
+
+
 def all_vertices(model) -> LandmarkScheme:
     """Every used vertex of ``model`` is a feature point: point ``i`` <-> ``used_vertices[i]``.
 
@@ -293,7 +388,7 @@ def all_vertices(model) -> LandmarkScheme:
                           tuple(f"vertex {int(u)}" for u in used))
 
 
-SCHEME_NAMES = ("ibug68", "ibug49", "all")
+SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "all")
 
 _POINT_COLS = ("point", "ibug68_index_0based")
 _VERTEX_COLS = ("vertex", "candide3_vertex")
@@ -387,7 +482,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
 
 
 def get_scheme(name_or_path, model=None) -> LandmarkScheme:
-    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'all'``) or CSV file path.
+    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'muct68'``, ``'all'``) or CSV file path.
 
     Parameters
     ----------
@@ -409,6 +504,8 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
         return ibug68()
     if key in ("ibug49", "49", "ibug-49", "ibug_49"):
         return ibug49()
+    if key in ("muct68", "muct", "muct-68", "muct_68"):
+        return muct68()
     if key in ("all", "all_vertices", "vertices"):
         if model is None:
             from .model import load_model

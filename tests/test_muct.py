@@ -1,0 +1,193 @@
+"""Tests of the muct68 scheme and candidefit.muct: the table, the mirror mapping (checked
+against the file's ``ir`` rows), the subsets and the skipping of bad rows."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from candidefit.errors import InputError
+from candidefit.landmarks import MUCT68_NAMES, get_scheme, muct68
+from candidefit.muct import (
+    MUCT68_MIRROR,
+    mirror_landmarks,
+    paper_protocol_faces,
+    parse_muct_name,
+    read_muct,
+    select_faces,
+)
+
+MUCT = Path(__file__).resolve().parents[1].parent / "shared" / "muct" / "muct68.csv"
+needs_muct = pytest.mark.skipif(not MUCT.is_file(), reason=f"MUCT landmarks {MUCT} not found")
+
+
+@pytest.fixture(scope="module")
+def muct():
+    if not MUCT.is_file():
+        pytest.skip(f"MUCT landmarks {MUCT} not found")
+    return read_muct(MUCT)
+
+
+# ------------------------------------------------------------------------------------------
+# The scheme
+# ------------------------------------------------------------------------------------------
+
+def test_muct68_pairs_count_unique_and_contour_flags(model):
+    s = muct68()
+    assert s.n_points == 68 and len(s) == 47 and len(MUCT68_NAMES) == 68
+    assert np.unique(s.point_indices).size == 47
+    assert np.unique(s.vertex_indices).size == 47  # no vertex carries two points
+    # the contour points are exactly the outline points 0-14 of the table: 9 of them
+    assert s.point_indices[s.contour].tolist() == [0, 2, 4, 6, 7, 8, 10, 12, 14]
+    assert not np.any(s.point_indices[~s.contour] < 15)
+    used = set(model.used_vertices.tolist())
+    assert set(s.vertex_indices.tolist()) <= used
+    # no pupil, no point between the lips, no inner-brow top/bottom
+    for p in (31, 36, 66, 17, 19, 23, 25):
+        assert s.vertex_of(p) is None
+    assert get_scheme("muct68").equals(s) and get_scheme("MUCT").equals(s)
+
+
+def test_muct68_table_is_mirror_symmetric(model):
+    """The mirror partner of each pair's point is paired with the vertex at the mirrored position."""
+    s = muct68()
+    v = model.vertices
+    for p, vi in zip(s.point_indices.tolist(), s.vertex_indices.tolist()):
+        q = MUCT68_MIRROR[p]
+        wq = s.vertex_of(q)
+        assert wq is not None, f"point {p} is paired, its mirror {q} is not"
+        np.testing.assert_allclose(v[wq], v[vi] * [-1, 1, 1], atol=1e-9)
+        assert s.contour[s.point_indices == q][0] == s.contour[s.point_indices == p][0]
+
+
+def test_restricted_drops_unavailable_pairs():
+    s = muct68()
+    ok = np.ones(68, bool)
+    assert s.restricted(ok) is s
+    ok[[9, 13, 27, 31]] = False  # 9, 13, 31 are unpaired: only 27's pair goes
+    r = s.restricted(ok)
+    assert len(r) == 46 and r.vertex_of(27) is None and r.vertex_of(29) == 56 and r.name == "muct68"
+    with pytest.raises(InputError):
+        s.restricted(ok[:10])
+
+
+# ------------------------------------------------------------------------------------------
+# Names, mirror, subsets
+# ------------------------------------------------------------------------------------------
+
+def test_parse_muct_name():
+    n = parse_muct_name("ir012sc-mg")
+    assert (n.mirrored, n.subject, n.session, n.camera, n.gender, n.glasses) == (True, 12, "s", "c", "m", True)
+    assert parse_muct_name("i000qa-fn").mirrored is False
+    for bad in ("i00qa-fn", "x000qa-fn", "i000pa-fn", "i000qf-fn", "i000qa-fx", "i000qa"):
+        assert parse_muct_name(bad) is None
+
+
+def test_mirror_mapping_is_an_involution():
+    m = np.array(MUCT68_MIRROR)
+    assert sorted(m.tolist()) == list(range(68))
+    assert np.array_equal(m[m], np.arange(68))
+    assert [k for k in range(68) if m[k] == k] == [7, 41, 51, 57, 61, 64, 66, 67]
+
+
+def test_mirror_of_a_face_is_its_ir_row(muct):
+    """mirror_landmarks(i-face) gives the file's ir-face, point by point (0.1 px rounding)."""
+    by = {f.name: f for f in muct.faces}
+    pairs = [(f, by["ir" + f.name[1:]]) for f in muct.faces if not f.info.mirrored]
+    assert len(pairs) == 2500
+    worst = 0.0
+    for f, g in pairs:
+        m = mirror_landmarks(f.landmarks)
+        assert np.array_equal(np.isnan(m), np.isnan(g.landmarks))
+        worst = max(worst, float(np.nanmax(np.abs(m - g.landmarks))))
+    assert worst <= 0.1 + 1e-9
+    # twice mirrored is the face itself
+    f = pairs[0][0]
+    np.testing.assert_allclose(mirror_landmarks(mirror_landmarks(f.landmarks)), f.landmarks)
+
+
+def test_subsets_and_paper_protocol(muct):
+    assert len(muct.faces) == 5000 and muct.skipped == ()
+    frontal = select_faces(muct.faces, "frontal")
+    assert len(frontal) == 500 and all(f.info.camera == "a" and not f.info.mirrored for f in frontal)
+    first = select_faces(muct.faces, "all", 4)
+    assert [f.name for f in first] == ["i000qa-fn", "ir000qa-fn", "i000qb-fn", "ir000qb-fn"]
+    paper = paper_protocol_faces(muct.faces)
+    assert len(paper) == 104 and len({f.info.subject for f in paper}) == 104
+    assert all(f.available.all() and f.info.camera == "a" and not f.info.mirrored for f in paper)
+    assert paper[0].name == "i000qa-fn"
+    with pytest.raises(InputError):
+        select_faces(muct.faces, "profile")
+
+
+def test_unavailable_points_are_nan(muct):
+    f = next(f for f in muct.faces if not f.available.all())
+    with MUCT.open() as fh:
+        row = list(csv.reader(fh))[f.line - 1]
+    assert row[0] == f.name
+    xy = np.array(row[2:], dtype=float).reshape(68, 2)
+    assert np.array_equal(~f.available, np.all(xy == 0, axis=1))
+
+
+# ------------------------------------------------------------------------------------------
+# Bad input: one warning line naming file and line, the face skipped and counted
+# ------------------------------------------------------------------------------------------
+
+def _write(tmp_path, rows, header=None):
+    header = header or ["name", "tag"] + [f"{c}{k:02d}" for k in range(68) for c in "xy"]
+    p = tmp_path / "muct.csv"
+    with p.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return p
+
+
+def _good_row(name="i000qa-fn"):
+    rng = np.random.default_rng(0)
+    xy = np.column_stack([rng.uniform(150, 330, 68), rng.uniform(250, 500, 68)])
+    return [name, "0"] + [f"{v:.1f}" for v in xy.ravel()]
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda r: r[:-1], "137 columns, the header has 138"),
+    (lambda r: r[:5] + ["abc"] + r[6:], "y01 'abc' is not a number"),
+    (lambda r: ["face-0001"] + r[1:], "does not follow the MUCT naming"),
+    (lambda r: r[:2] + ["0"] * 124 + r[126:], "only 5 of the 47 points"),
+    (lambda r: r[:2] + ["999", "20"] + r[4:], "lies outside the 480 x 640 image"),
+])
+def test_bad_row_is_skipped_with_one_warning(tmp_path, mutate, reason):
+    good, other = _good_row("i000qa-fn"), _good_row("i002qa-mn")
+    path = _write(tmp_path, [good, mutate(other)])
+    lines = []
+    data = read_muct(path, warn=lines.append)
+    assert [f.name for f in data.faces] == ["i000qa-fn"]
+    assert len(data.skipped) == 1 and len(lines) == 1
+    assert lines[0].startswith(f"{path}:3: skipping row") and reason in lines[0]
+    assert data.skipped[0].line == 3
+
+
+def test_duplicate_name_is_skipped(tmp_path):
+    path = _write(tmp_path, [_good_row(), _good_row()])
+    lines = []
+    data = read_muct(path, warn=lines.append)
+    assert len(data.faces) == 1 and len(lines) == 1 and "already given on line 2" in lines[0]
+
+
+def test_header_without_a_column_is_an_input_error(tmp_path):
+    header = ["name", "tag"] + [f"{c}{k:02d}" for k in range(68) for c in "xy"]
+    header.remove("x10")
+    path = _write(tmp_path, [_good_row()[:-1]], header=header)
+    with pytest.raises(InputError, match=r"muct.csv:1: MUCT header lacks the column\(s\) x10"):
+        read_muct(path)
+
+
+def test_no_usable_face_is_an_input_error(tmp_path):
+    path = _write(tmp_path, [["bad-name"] + _good_row()[1:]])
+    with pytest.raises(InputError, match="no usable face"):
+        read_muct(path, warn=lambda m: None)
+    with pytest.raises(InputError, match="cannot read"):
+        read_muct(tmp_path / "nope.csv")
