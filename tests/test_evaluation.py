@@ -59,10 +59,11 @@ def test_noise_free_faces_fit_nearly_exactly_by_dlt_s(model):
 
     from candidefit.fitting import fit_landmarks
     from candidefit.landmarks import get_scheme
-    from candidefit.synthetic import generate_faces
+    from candidefit.synthetic import SyntheticConfig, generate_faces
 
     scheme = get_scheme("ibug68", model)
-    faces = generate_faces(model, scheme, 3, seed=5)
+    # jaw points at their vertices, fitted with the fixed contour (the paper's protocol)
+    faces = generate_faces(model, scheme, 3, seed=5, config=SyntheticConfig(jaw="vertices"))
     fit = partial(fit_landmarks, tol=1e-12, max_iterations=300)
     configs = [FitConfig.make("DLT-S", 10.0, 0.3, 0.0)]
     for i, face in enumerate(faces):

@@ -126,3 +126,56 @@ def test_measures_agree_with_functions(model, prior):
     assert ef == e_flip(v, model.vertices, model.triangles) and ef > 0
     assert efw == pytest.approx(e_flipw(v, model.vertices, model.triangles))
     assert g == pytest.approx(topology_prior(v, model.vertices, model.triangles))
+
+
+@pytest.fixture(scope="module")
+def noisy_faces(model):
+    from candidefit.landmarks import get_scheme
+    from candidefit.synthetic import SyntheticConfig, generate_faces
+
+    scheme = get_scheme("ibug68", model)
+    return scheme, generate_faces(model, scheme, 4, seed=11, config=SyntheticConfig(jaw="vertices"))
+
+
+@pytest.mark.parametrize("name", sorted(PRIORS))
+def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, name):
+    from candidefit.fitting import fit_landmarks
+
+    scheme, faces = noisy_faces
+    lam = {"turn-hinge": 300.0}.get(name, 10.0)
+    for f in faces:
+        r = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, contour="fixed", prior=name,
+                          lambda_t=lam)
+        h = np.array(r.cost_history)
+        assert np.all(np.diff(h) <= 1e-9 * h[:-1])
+        assert r.mse_px2 < 4.0  # noise floor about 2 px²
+        if name in ("normals", "normals-hinge"):
+            assert r.e_flip == 0
+
+
+def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, noisy_faces):
+    from candidefit.fitting import effective_lambda, fit_landmarks
+
+    scheme, faces = noisy_faces
+    for f in faces:
+        kw = dict(image_size=f.image_size, contour="fixed", lambda_t=30.0)
+        fixed = fit_landmarks(f.landmarks, scheme, model, **kw)
+        cont = fit_landmarks(f.landmarks, scheme, model, lambda_floor=1.0, **kw)
+        start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
+        assert cont.e_flip == 0
+        assert start / 30.0 * (1.0 - 1e-9) <= cont.lambda_t_effective <= start * (1.0 + 1e-9)
+        if cont.lambda_t_effective < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
+            assert cont.mse_px2 < fixed.mse_px2
+        same = fit_landmarks(f.landmarks, scheme, model, lambda_floor=30.0, **kw)
+        assert same.mse_px2 == fixed.mse_px2 and same.lambda_t_effective == fixed.lambda_t_effective
+
+
+@pytest.mark.parametrize("field, value", [("prior", "smooth"), ("prior_angle", 0.0), ("prior_angle", 120.0),
+                                          ("prior_hinge_weight", -1.0), ("lambda_floor", float("nan"))])
+def test_bad_prior_options_refused(model, noisy_faces, field, value):
+    from candidefit.errors import InputError
+    from candidefit.fitting import fit_landmarks
+
+    scheme, faces = noisy_faces
+    with pytest.raises(InputError, match=field.replace("_", "[-_]") if field != "prior_hinge_weight" else field):
+        fit_landmarks(faces[0].landmarks, scheme, model, **{field: value})

@@ -75,7 +75,11 @@ def test_fold_free_limits_cap_the_fragile_units(model):
 def test_feature_points_are_projected_true_vertices(model, scheme, faces):
     f = faces[0]
     idx = scheme.point_indices
-    np.testing.assert_allclose(f.clean_points[idx], f.camera.project(f.v_true[scheme.vertex_indices]))
+    inner = ~scheme.contour  # the jaw points are on the silhouette (default), tested below
+    np.testing.assert_allclose(f.clean_points[idx[inner]], f.camera.project(f.v_true[scheme.vertex_indices[inner]]))
+    g = generate_face(model, scheme, 123, SyntheticConfig(jaw="vertices"))
+    np.testing.assert_allclose(g.clean_points[idx], g.camera.project(g.v_true[scheme.vertex_indices]))
+    assert g.contour == "fixed" and f.contour == "dynamic"
     missing = np.setdiff1d(np.arange(scheme.n_points), idx)
     assert missing.size == 18 and np.all(np.isnan(f.landmarks[missing]))
     np.testing.assert_array_equal(f.landmarks_at(0.0)[idx], f.clean_points[idx])
@@ -111,3 +115,53 @@ def test_impossible_ranges_refused_not_looped_forever(model, scheme):
     cfg = SyntheticConfig(active_action_units=None, animation_amplitude=0.2, max_resample=2)
     with pytest.raises(InputError, match="fold-free"):
         generate_face(model, scheme, 0, cfg)
+
+
+def _segment_distance(q, a, b):
+    ab = b - a
+    t = np.clip(np.sum((q - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-12), 0, 1)
+    return np.linalg.norm(q - (a + t[:, None] * ab), axis=1)
+
+
+def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertices(model, scheme):
+    """jaw="silhouette": every contour point is on an edge of the projected outline (the fit's
+    own dynamic-contour outline), no nearer the face centre than its vertex, and the same
+    face's other points and parameters are those of jaw="vertices"."""
+    from candidefit.fitting import FitOptions, prepare, projected_outline
+
+    setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
+    moved = 0
+    for seed in range(40):
+        f = generate_face(model, scheme, seed)
+        g = generate_face(model, scheme, seed, SyntheticConfig(jaw="vertices"))
+        np.testing.assert_array_equal(f.shape, g.shape)
+        np.testing.assert_array_equal(f.noise_pattern, g.noise_pattern)
+        p = np.concatenate([f.shape, f.animation])
+        idx, ov, E, allowed, x2 = projected_outline(setup, f.camera, p)
+        pts = setup.point_indices[idx]
+        centre = f.camera.project(f.v_true[model.used_vertices].mean(axis=0)[None])[0]
+        for k, q in enumerate(f.clean_points[pts]):
+            e = E[allowed[k]]
+            assert _segment_distance(np.broadcast_to(q, (len(e), 2)), x2[e[:, 0]], x2[e[:, 1]]).min() < 1e-6
+        r_sil = np.linalg.norm(f.clean_points[pts] - centre, axis=1)
+        r_vtx = np.linalg.norm(g.clean_points[pts] - centre, axis=1)
+        assert np.all(r_sil >= r_vtx - 1e-9)
+        moved += int(np.sum(r_sil > r_vtx + 1e-6))
+        inner = np.setdiff1d(scheme.point_indices, pts)
+        np.testing.assert_array_equal(f.clean_points[inner], g.clean_points[inner])
+    assert moved > 0  # some jaw points of turned faces leave their vertices
+
+
+def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, scheme):
+    from candidefit.fitting import fit_landmarks
+
+    for seed in (0, 1, 3):
+        f = generate_face(model, scheme, seed)
+        r = fit_landmarks(f.landmarks_at(0.0), scheme, model, image_size=f.image_size, method="DLT",
+                          contour=f.contour, tol=1e-12, max_iterations=200)
+        assert r.mse_px2 < 1e-2  # the true model has 0; the fixed vertices would not fit
+
+
+def test_bad_jaw_mode_refused(model, scheme):
+    with pytest.raises(InputError, match="jaw"):
+        generate_face(model, scheme, 0, SyntheticConfig(jaw="chin"))

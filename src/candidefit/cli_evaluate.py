@@ -33,6 +33,30 @@ def _parse_variants(text: str | None):
     return names
 
 
+def _command_line() -> str | None:
+    if len(sys.argv) > 1 and sys.argv[1] == "evaluate":
+        return "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    return None
+
+
+def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> None:
+    """``evaluate --prior-study``: run :func:`candidefit.prior_study.run_prior_study`, print its
+    table (or the JSON object), write its files with ``-o``."""
+    from .prior_study import study_table, run_prior_study, write_prior_study
+
+    study = run_prior_study(model, jobs=jobs, seed=seed)
+    if output is not None:
+        written = write_prior_study(study, output, _command_line())
+        if not json_out:
+            err.print(f"wrote {len(written)} files to {output}")
+    if json_out:
+        from .cli_common import print_json
+
+        print_json(study)
+        return
+    typer.echo(study_table(study), nl=False)
+
+
 def evaluate(
     data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth) or real (photos: .pts "
                              "annotations and dlib-detected faces)."),
@@ -50,6 +74,10 @@ def evaluate(
     variants: Optional[str] = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
     no_sweeps: bool = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps."),
     no_detect: bool = typer.Option(False, "--no-detect", help="Real data: annotated faces only (no dlib group)."),
+    jaw: str = typer.Option("silhouette", "--jaw", help="Synthetic jaw-line points: silhouette (on the projected "
+                            "outline, fitted with the dynamic contour) or vertices (fixed vertices, fixed contour)."),
+    prior_study: bool = typer.Option(False, "--prior-study", help="Instead: the prior study (every prior over a "
+                                     "λ_t sweep on MUCT and synthetic faces; Pareto plot and table with -o)."),
     model: Optional[Path] = typer.Option(None, "--model", help="CANDIDE-3 .wfm file."),
 ):
     """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
@@ -60,13 +88,17 @@ def evaluate(
     from .evaluation import EvaluationConfig, run_evaluation
     from .model import load_model
     from .report import main_table, write_report
+    from .synthetic import SyntheticConfig
 
+    m = load_model(model)
+    err = Console(stderr=True)
+    if prior_study:
+        _prior_study(m, output, json_out, jobs, seed, err)
+        return
     config = EvaluationConfig(data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks,
                               lambda_t=lambda_t, lambda_c=lambda_c, variants=_parse_variants(variants),
                               jobs=jobs, images=images, sweeps=not no_sweeps,
-                              detect=not no_detect).validated()
-    m = load_model(model)
-    err = Console(stderr=True)
+                              synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect).validated()
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True) as bar:
         task = bar.add_task(f"{config.data}", total=None)

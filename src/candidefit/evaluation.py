@@ -147,7 +147,9 @@ class EvaluationConfig:
     images : Path, optional
         Folder of the real images (default :func:`default_images_dir`).
     synthetic : SyntheticConfig
-        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``).
+        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``); its
+        ``jaw`` says where the jaw-line points are (default on the silhouette, fitted with the
+        dynamic contour; ``vertices``: at their fixed vertices, fitted with the fixed contour).
     sweeps : bool
         Run the λ_t, λ_c and noise sweeps.
     lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
@@ -352,8 +354,8 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
                     lambda_c=c.lambda_c, noise_px=c.noise_px)
         landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
         kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
-        if synthetic:  # synthetic jaw points are the fixed contour vertices, projected
-            kw["contour"] = "fixed"
+        if synthetic:  # the contour treatment that matches how the jaw points were made
+            kw["contour"] = face.contour
         t0 = time.perf_counter()
         try:
             res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,

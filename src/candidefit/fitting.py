@@ -54,6 +54,8 @@ __all__ = [
     "prepare",
     "fit_landmarks",
     "landmark_cost",
+    "projected_outline",
+    "silhouette_points",
 ]
 
 #: The six action unit vectors of the usual practice (Ahlberg & Forchheimer 2003).
@@ -68,6 +70,9 @@ REFERENCE_RADIUS_PX = 50.0
 #: Outer iterations a fit with the prior may go on past the tolerance while triangles are
 #: folded (and the cost still falls); measured: 10-24 iterations unfold the last folds.
 UNFOLD_PATIENCE = 20
+#: λ_t continuation: the factor the prior weight is divided by each time a fit has converged
+#: fold-free (until FitOptions.lambda_floor).
+LAMBDA_RELAX_FACTOR = 3.0
 #: Initial Levenberg–Marquardt damping (relative to the diagonal of JᵀJ); divided by 10 after
 #: every accepted step, multiplied by 10 after every rejected one.
 _MU0 = 1e-2
@@ -163,9 +168,18 @@ class FitOptions:
         Which topology prior ``g`` the methods with a prior add (a key of
         :data:`candidefit.prior.PRIORS`): ``normals`` is the paper's Eq. 9,
         ``area-normals`` Eq. 9 weighted by the neutral triangle areas, ``turn-hinge`` a
-        penalty only on normals turned past ``prior_angle`` (see docs/estimator.md).
-    prior_angle : float
-        The free turn ``θ₀`` (degrees, in (0, 90]) of the ``turn-hinge`` prior.
+        penalty only on normals turned past ``prior_angle``, ``normals-hinge`` Eq. 9 plus that
+        penalty weighted by ``prior_hinge_weight`` (see docs/estimator.md).
+    prior_angle : float, optional
+        The free turn ``θ₀`` (degrees, in (0, 90]) of the hinge priors (None: the prior's
+        default).
+    prior_hinge_weight : float, optional
+        ``β`` of ``normals-hinge`` (None: its default).
+    lambda_floor : float, optional
+        λ_t continuation: once the fit has converged with no folded triangle, divide the prior
+        weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
+        ``lambda_t``); the last converged fold-free state is returned. None: the fixed weight
+        ``lambda_t`` (the paper).
     scale_invariant : bool
         Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
         whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
@@ -191,7 +205,9 @@ class FitOptions:
     sweeps: int = 1
     scale_invariant: bool = True
     prior: str = "normals"
-    prior_angle: float = 60.0
+    prior_angle: float | None = None
+    prior_hinge_weight: float | None = None
+    lambda_floor: float | None = None
 
     def validated(self) -> "FitOptions":
         m = get_method(self.method)
@@ -209,8 +225,13 @@ class FitOptions:
             raise InputError(f"--focal-length must be a positive number, got {self.focal_length}")
         if self.prior not in PRIORS:
             raise InputError(f"--prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
-        if not (0.0 < self.prior_angle <= 90.0):
+        if self.prior_angle is not None and not (0.0 < self.prior_angle <= 90.0):
             raise InputError(f"--prior-angle must be in (0, 90] degrees, got {self.prior_angle}")
+        if self.prior_hinge_weight is not None and not (math.isfinite(self.prior_hinge_weight)
+                                                        and self.prior_hinge_weight >= 0):
+            raise InputError(f"prior_hinge_weight must be a finite number >= 0, got {self.prior_hinge_weight}")
+        if self.lambda_floor is not None and not (math.isfinite(self.lambda_floor) and self.lambda_floor >= 0):
+            raise InputError(f"lambda_floor must be a finite number >= 0, got {self.lambda_floor}")
         if self.max_iterations < 1 or self.sweeps < 1:
             raise InputError("max_iterations and sweeps must be at least 1")
         return replace(self, method=m.name)
@@ -402,15 +423,35 @@ def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: n
     return idx, ov, local.reshape(-1, 2), allowed, model.vertices[ov], np.ascontiguousarray(basis[ov])
 
 
+def projected_outline(setup: FitSetup, camera, p: np.ndarray):
+    """The model outline (the jaw-line candidate edges of :func:`_outline_edges`) projected
+    by ``camera`` at parameters ``p``.
+
+    Returns
+    -------
+    idx : ndarray
+        Positions (in the setup's pairs) of the contour points.
+    ov : ndarray
+        The outline's vertices; ``E`` numbers them.
+    E : ndarray (E, 2)
+        The outline edges, as indices into ``ov``.
+    allowed : ndarray of bool (len(idx), E)
+        Which edges each contour point may lie on (its side of the face).
+    x2 : ndarray (len(ov), 2)
+        The projected outline vertices, pixels.
+    """
+    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
+    return idx, ov, E, allowed, camera.project(v_bar_o + basis_o @ p)
+
+
 def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Dynamic contour: match each jaw-line point to the nearest point of the projected outline
     (point-to-segment over the outline edges on its side of the face), as eos does.
 
     Returns the indices of the correspondences that were updated."""
-    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
-    if idx.size == 0:
-        return idx
-    x2 = camera.project(v_bar_o + basis_o @ p)
+    if setup.contour_candidates[0].size == 0:
+        return setup.contour_candidates[0]
+    idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
     d2, t = _point_to_segments(f[idx], x2[E[:, 0]], x2[E[:, 1]])
     d2 = np.where(allowed, d2, np.inf)
     best = np.argmin(d2, axis=1)
@@ -419,6 +460,54 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
     idx = idx[moved]
     corr.i0[idx], corr.i1[idx], corr.t[idx] = i0[moved], i1[moved], tb[moved]
     return idx
+
+
+def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Where the jaw-line points lie on the projected outline of the face (its silhouette).
+
+    For each contour point, the ray from the projected face ``centre`` through the projection
+    of the point's own vertex is followed outwards; the point is the farthest crossing of that
+    ray with the projected outline (:func:`projected_outline`, the edges the point may lie on),
+    i.e. where the ray leaves the face. Without a crossing it stays at its vertex.
+
+    Parameters
+    ----------
+    setup : FitSetup
+    camera
+        Projects model points (N, 3) to pixels.
+    p : ndarray (K,)
+        The parameters ``[s; a]`` of the face.
+    centre : ndarray (2,)
+        The face centre in the image, pixels.
+
+    Returns
+    -------
+    ndarray (len(idx), 2)
+        The silhouette points of the setup's contour points (in the order of
+        ``projected_outline(...)[0]``), pixels.
+    """
+    idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
+    if idx.size == 0:
+        return np.zeros((0, 2))
+    v = setup.model.vertices[setup.vertex_indices[idx]] + setup.basis[setup.vertex_indices[idx]] @ p
+    q = camera.project(v)  # the contour vertices themselves
+    d = q - centre  # ray directions (L, 2)
+    a, b = x2[E[:, 0]], x2[E[:, 1]]
+    ab = b - a  # (E, 2)
+    # centre + s·d = a + u·ab: solve for (s, u) per ray and edge (Cramer's rule)
+    det = d[:, None, 0] * (-ab[None, :, 1]) - d[:, None, 1] * (-ab[None, :, 0])  # (L, E)
+    rx, ry = a[None, :, 0] - centre[0], a[None, :, 1] - centre[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (rx * (-ab[None, :, 1]) - ry * (-ab[None, :, 0])) / det
+        u = (d[:, None, 0] * ry - d[:, None, 1] * rx) / det
+    hit = allowed & np.isfinite(s) & (np.abs(det) > 1e-12) & (u >= 0.0) & (u <= 1.0) & (s > 0.0)
+    s = np.where(hit, s, -np.inf)
+    best = np.argmax(s, axis=1)
+    s_best = s[np.arange(idx.size), best]
+    far = np.isfinite(s_best) & (s_best > 1.0)
+    out = q.copy()
+    out[far] = centre + s_best[far, None] * d[far]
+    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -786,7 +875,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
         res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam, lambda_eff)
-    camera, p, history, iterations, converged, corr = res
+    camera, p, history, iterations, converged, corr, lambda_used = res
     ks = setup.n_shape
     v_hat = model.vertices + (setup.basis @ p)
     if method.camera == "linear":
@@ -826,7 +915,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         converged=converged,
         time_s=time.perf_counter() - t_start,
         lambda_t=options.lambda_t if method.prior else 0.0,
-        lambda_t_effective=lambda_eff,
+        lambda_t_effective=lambda_used,
         lambda_c=options.lambda_c,
         v_hat=v_hat,
         triangles=model.triangles,
@@ -851,7 +940,7 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
     term = make_prior(options.prior, setup.model.vertices, setup.model.triangles,
-                      angle_deg=options.prior_angle)
+                      angle_deg=options.prior_angle, hinge_weight=options.prior_hinge_weight)
     solver = _Solver(setup, f, lambda_eff, corr, camera, p, term)
     solver.sweeps = options.sweeps
     history = [solver.cost()]
@@ -868,7 +957,7 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
                 history.append(cost)
                 if not ok or prev - cost <= tol * max(prev, 1e-300):
                     break
-        return solver.camera, solver.p, history, it, True, corr
+        return solver.camera, solver.p, history, it, True, corr, solver.lam
     # with camera_in_blocks the camera is refined (geometric error, Gauss–Newton) inside every
     # subset step, starting from the DLT; the separate camera step is the paper's alternation
     separate_camera_step = not options.camera_in_blocks
@@ -876,6 +965,11 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     # iterations, so the cost (point to nearest outline point) is not monotone by construction
     best = (history[0], solver.camera, solver.p.copy(), corr.copy())
     patience, folds_at_tol = UNFOLD_PATIENCE, None
+    # λ_t continuation (FitOptions.lambda_floor): the lowest weight, scaled like λ_t itself
+    floor = None
+    if options.lambda_floor is not None and solver.lam > 0:
+        floor = solver.lam * min(options.lambda_floor / options.lambda_t, 1.0)
+    fold_free, lam_used = None, solver.lam
     for it in range(1, options.max_iterations + 1):
         if separate_camera_step and not (it == 1 and initial_camera is not None):
             solver.camera_step(kind)
@@ -891,24 +985,49 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
         history.append(cost)
         if cost < best[0]:
             best = (cost, solver.camera, solver.p.copy(), corr.copy())
-        if not ok:
-            converged = True
-            break
         # converged: the cost stopped decreasing (relative tol) -- unless, with the prior on,
         # triangles are still folded: then up to UNFOLD_PATIENCE more iterations while the
         # cost still falls and the folds do not grow, giving the prior time to unfold them
+        # (not after a relaxation of λ: a fold there ends the continuation)
+        level_done = not ok
         decrease = prev - cost
-        if decrease <= options.tol * max(prev, 1e-300):
+        if ok and decrease <= options.tol * max(prev, 1e-300):
             n_folded = solver.n_flipped() if solver.lam else 0
             if folds_at_tol is None:
                 folds_at_tol = n_folded
-            if decrease <= 0.0 or n_folded == 0 or n_folded > folds_at_tol or patience == 0:
-                converged = True
-                break
+            if (decrease <= 0.0 or n_folded == 0 or n_folded > folds_at_tol or patience == 0
+                    or fold_free is not None):
+                level_done = True
             patience -= 1
+        if not level_done:
+            continue
+        converged = True
+        if floor is None:
+            break
+        # λ_t continuation: relax the weight while the converged fit is fold-free
+        folded = solver.term.n_flipped(*setup.prior.edges(best[2])) > 0
+        if folded and fold_free is not None:
+            best, lam_used = fold_free
+            break
+        if folded or solver.lam <= floor * (1.0 + 1e-12):
+            break
+        fold_free = (best, solver.lam)
+        _restore(solver, corr, best)
+        solver.lam = max(solver.lam / LAMBDA_RELAX_FACTOR, floor)
+        lam_used = solver.lam
+        history.append(solver.cost())
+        best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
+        patience, folds_at_tol, converged = UNFOLD_PATIENCE, None, False
     cost, camera, p, corr = best
-    return camera, p, history, it, converged, corr
-    return solver.camera, solver.p, history, it, converged, corr
+    return camera, p, history, it, converged, corr, lam_used
+
+
+def _restore(solver: "_Solver", corr: _Corr, state) -> None:
+    """Put the solver back at a saved ``(cost, camera, p, correspondences)`` state."""
+    _, camera, p, saved = state
+    corr.i0[:], corr.i1[:], corr.t[:] = saved.i0, saved.i1, saved.t
+    solver.camera, solver.p = camera, p.copy()
+    solver.refresh()
 
 
 def _fit_linear(setup: FitSetup, f, options: FitOptions, p0: np.ndarray):
@@ -950,4 +1069,4 @@ def _fit_linear(setup: FitSetup, f, options: FitOptions, p0: np.ndarray):
     R = cams.R_FRONTAL @ cams.rotation_matrix(omega)
     t2 = fc - s_img * (R @ np.r_[Vc - gl[5:7], 0.0])[:2]
     cam = cams.WeakPerspectiveCamera(cams.axis_angle_from_matrix(R), s_img, t2)
-    return cam, p, history, 2, True, pred_px
+    return cam, p, history, 2, True, pred_px, 0.0

@@ -27,6 +27,7 @@ __all__ = [
     "NormalsPrior",
     "AreaNormalsPrior",
     "TurnHingePrior",
+    "NormalsHingePrior",
     "PRIORS",
     "make_prior",
     "normal_jacobian",
@@ -343,15 +344,61 @@ class TurnHingePrior(PriorTerm):
         return np.where(active, r, 0.0), J
 
 
+class NormalsHingePrior(PriorTerm):
+    """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``.
+
+    The first term (the paper's) keeps the mesh smooth and the 3D shape plausible at a weight
+    low enough to fit the landmarks closely; the second, zero until a normal has turned by
+    ``θ₀``, stops the turns that would fold a triangle (past 90°). Residuals: the 3 of
+    :class:`NormalsPrior` and ``√β·max(0, cos θ₀ − n̂_k·n̄_k)`` per triangle; Jacobians
+    ``∂n̂_k/∂p`` and ``−√β·n̄_kᵀ ∂n̂_k/∂p`` (where the hinge is active, else 0).
+
+    Parameters
+    ----------
+    angle_deg : float
+        ``θ₀``, degrees in (0, 90].
+    hinge_weight : float
+        ``β`` (relative to the Eq. 9 term).
+    """
+
+    name = "normals-hinge"
+    parameters = ("angle_deg", "hinge_weight")
+
+    def __init__(self, n_bar, area_bar, angle_deg: float = 85.0, hinge_weight: float = 100.0):
+        super().__init__(n_bar, area_bar)
+        self.angle_deg = float(angle_deg)
+        self.cos0 = math.cos(math.radians(self.angle_deg))
+        self.hinge_weight = float(hinge_weight)
+        self._sb = math.sqrt(self.hinge_weight)
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n = unit_normals_from_edges(e1, e2)[0]
+        hinge = np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
+        return np.concatenate([(n - nb).ravel(), self._sb * hinge])
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
+        active = r > 0.0
+        Jh = np.zeros((r.size, de12_t.shape[2]))
+        if active.any():
+            Jh[active] = -self._sb * np.einsum("ij,ijk->ik", nb[active], dn[active])
+        r_all = np.concatenate([(n - nb).ravel(), self._sb * np.where(active, r, 0.0)])
+        return r_all, np.vstack([dn.reshape(-1, de12_t.shape[2]), Jh])
+
+
 #: The prior terms by name (``FitOptions.prior``).
-PRIORS: dict[str, type[PriorTerm]] = {c.name: c for c in (NormalsPrior, AreaNormalsPrior, TurnHingePrior)}
+PRIORS: dict[str, type[PriorTerm]] = {c.name: c for c in (NormalsPrior, AreaNormalsPrior, TurnHingePrior,
+                                                          NormalsHingePrior)}
 
 
 def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) -> PriorTerm:
     """The prior term ``name`` (a key of :data:`PRIORS`) for the neutral mesh ``v_bar``.
 
-    ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) go
-    to its constructor; the others are ignored."""
+    ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) and
+    are not None go to its constructor; the others are ignored."""
     cls = PRIORS[name]
-    kw = {k: v for k, v in params.items() if k in cls.parameters}
+    kw = {k: v for k, v in params.items() if k in cls.parameters and v is not None}
     return cls(triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), **kw)

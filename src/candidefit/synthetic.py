@@ -24,7 +24,12 @@ A face is drawn as follows (all ranges are fields of :class:`SyntheticConfig`):
    With the defaults (f = 1000 px, distance 9-11) a face is about 200 px tall.
 5. **Feature points.** The true vertices of the landmark scheme's pairs, projected (rows of
    points without a vertex are NaN), plus independent Gaussian noise of standard deviation
-   ``noise_px`` pixels in x and y. The noise is stored as a unit-variance pattern so the same
+   ``noise_px`` pixels in x and y. With ``jaw="silhouette"`` (default) the jaw-line (contour)
+   points are not their vertices but lie on the projected outline of the true face, as on a
+   photo: each is moved outwards, along the ray from the projected face centre (the mean of
+   the used vertices) through its vertex, to where that ray leaves the projected outline
+   (:func:`candidefit.fitting.silhouette_points`, on the same outline edges as the fit's
+   dynamic contour); ``jaw="vertices"`` keeps the fixed vertices (the paper's protocol). The noise is stored as a unit-variance pattern so the same
    face can be re-noised at any level (:meth:`SyntheticFace.landmarks_at`).
 
 Every face has its own seed: :func:`generate_faces` spawns one child of
@@ -45,7 +50,11 @@ from .landmarks import LandmarkScheme
 from .model import CandideModel
 from .prior import e_flip
 
+#: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
+JAW_MODES = ("silhouette", "vertices")
+
 __all__ = [
+    "JAW_MODES",
     "SyntheticConfig",
     "SyntheticFace",
     "max_displacement",
@@ -83,6 +92,9 @@ class SyntheticConfig:
         Standard deviation of the Gaussian pixel noise (per coordinate).
     max_resample : int
         Redraws allowed for a folded true mesh before giving up.
+    jaw : {'silhouette', 'vertices'}
+        Where the jaw-line feature points are: on the projected outline of the face (default)
+        or at their fixed vertices.
     """
 
     shape_amplitude: float = 0.1
@@ -97,6 +109,7 @@ class SyntheticConfig:
     image_size: tuple[int, int] = (640, 480)
     noise_px: float = 1.0
     max_resample: int = 200
+    jaw: str = "silhouette"
 
     def validated(self) -> "SyntheticConfig":
         """Check the ranges; raise :class:`InputError` naming the bad one."""
@@ -120,6 +133,8 @@ class SyntheticConfig:
             raise InputError(f"image_size must be positive, got {w} x {h}")
         if self.active_action_units is not None and self.active_action_units < 0:
             raise InputError(f"active_action_units must be >= 0 or None, got {self.active_action_units}")
+        if self.jaw not in JAW_MODES:
+            raise InputError(f"jaw must be one of {', '.join(JAW_MODES)}, got {self.jaw!r}")
         if self.max_resample < 0:
             raise InputError(f"max_resample must be >= 0, got {self.max_resample}")
         return self
@@ -155,6 +170,9 @@ class SyntheticFace:
     image_size : (int, int)
     resamples : int
         Folded draws that were thrown away before this one.
+    jaw : {'silhouette', 'vertices'}
+        Where the jaw-line points were put (:class:`SyntheticConfig`); a fit of a silhouette
+        face should use ``contour="dynamic"``, of a vertices face ``contour="fixed"``.
     """
 
     index: int
@@ -171,6 +189,12 @@ class SyntheticFace:
     noise_px: float = 1.0
     image_size: tuple[int, int] = (640, 480)
     resamples: int = 0
+    jaw: str = "vertices"
+
+    @property
+    def contour(self) -> str:
+        """The fit's contour treatment that matches how the jaw points were made."""
+        return "dynamic" if self.jaw == "silhouette" else "fixed"
 
     @property
     def landmarks(self) -> np.ndarray:
@@ -312,13 +336,32 @@ def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: Syn
                                           [off[0], off[1], dist], config.focal_length, w, h)
     clean = np.full((scheme.n_points, 2), np.nan)
     clean[scheme.point_indices] = camera.project(v[scheme.vertex_indices])
+    if config.jaw == "silhouette":
+        clean = _silhouette_jaw(model, scheme, camera, np.concatenate([s, a]), v, clean)
     pattern = np.zeros((scheme.n_points, 2))
     pattern[scheme.point_indices] = rng.standard_normal((scheme.point_indices.size, 2))
     for arr in (s, a, v, clean, pattern):
         arr.setflags(write=False)
     return SyntheticFace(index=index, shape=s, animation=a, active_units=active, yaw=yaw, pitch=pitch,
                          roll=roll, camera=camera, v_true=v, clean_points=clean, noise_pattern=pattern,
-                         noise_px=float(config.noise_px), image_size=(int(w), int(h)), resamples=resamples)
+                         noise_px=float(config.noise_px), image_size=(int(w), int(h)), resamples=resamples,
+                         jaw=config.jaw)
+
+
+def _silhouette_jaw(model: CandideModel, scheme: LandmarkScheme, camera, p: np.ndarray, v: np.ndarray,
+                    clean: np.ndarray) -> np.ndarray:
+    """``clean`` with the scheme's contour points moved onto the projected outline of the face
+    ``v`` (:func:`candidefit.fitting.silhouette_points`)."""
+    from .fitting import FitOptions, prepare, silhouette_points
+
+    setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
+    idx = setup.contour_candidates[0]
+    if idx.size == 0:
+        return clean
+    centre = camera.project(v[np.asarray(model.used_vertices)].mean(axis=0)[None])[0]
+    out = clean.copy()
+    out[setup.point_indices[idx]] = silhouette_points(setup, camera, p, centre)
+    return out
 
 
 def generate_faces(model: CandideModel, scheme: LandmarkScheme, n: int, seed: int = 0,
