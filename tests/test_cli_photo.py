@@ -127,6 +127,16 @@ def test_fit_landmarks_with_image_writes_overlay(shared_dir, tmp_path):
     assert (tmp_path / "einstein_overlay.png").is_file()
 
 
+def test_fit_landmarks_with_the_normals_hinge_prior(shared_dir):
+    pts = shared_dir / "images" / "einstein.pts"
+    base = ["fit", "--landmarks", pts, "--image-size", 640, 480, "--lambda", 3, "--json"]
+    hinge, paper = Run(base + ["--prior", "normals-hinge"]), Run(base)
+    assert hinge.code == 0 and paper.code == 0, hinge.stderr + paper.stderr
+    h, p = json.loads(hinge.stdout)["faces"][0], json.loads(paper.stdout)["faces"][0]
+    assert h["e_flip"] == 0 and h["lambda_t"] == 3
+    assert h["mse_px2"] != p["mse_px2"]  # the option reaches the solver
+
+
 @pytest.mark.parametrize("args, message", [
     (["fit"], "give one or more photos"),
     (["fit", "a.jpg", "b.jpg", "--landmarks", "x.pts"], "one face of one photo"),
@@ -134,6 +144,7 @@ def test_fit_landmarks_with_image_writes_overlay(shared_dir, tmp_path):
     (["fit", "--image-size", 10, 10], "needs --landmarks"),
     (["fit", "a.jpg", "--method", "nope"], "unknown method"),
     (["fit", "a.jpg", "--lambda-c", 2], "--lambda-c"),
+    (["fit", "a.jpg", "--prior", "smooth"], "--prior must be one of"),
 ])
 def test_fit_option_errors(args, message):
     r = Run(args)

@@ -33,6 +33,8 @@ DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
 MethodOpt = typer.Option("DLT-S-lambda", "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")
 LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
+PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, "
+                        "area-normals or turn-hinge (docs/estimator.md).")
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
 CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
 FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
@@ -45,8 +47,10 @@ def _error(message) -> None:
     typer.echo(f"candidefit: error: {message}", err=True)
 
 
-def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour) -> dict:
+def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None) -> dict:
     kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
+    if prior is not None:
+        kw["prior"] = prior
     if lambda_t is not None:
         kw["lambda_t"] = lambda_t
     if lambda_c is not None:
@@ -93,6 +97,7 @@ def fit(
     scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of --landmarks: ibug68, ibug49, all or a CSV file."),
     method: str = MethodOpt,
     lambda_t: Optional[float] = LambdaOpt,
+    prior: Optional[str] = PriorOpt,
     lambda_c: Optional[float] = LambdaCOpt,
     camera: Optional[str] = CameraOpt,
     focal_length: Optional[float] = FocalOpt,
@@ -124,7 +129,7 @@ def fit(
         raise InputError("give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H")
     if landmarks is not None and not images and image_size is None:
         raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
     if out_dir is not None:
@@ -178,6 +183,7 @@ def track(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar with frames per second on stderr."),
     method: str = MethodOpt,
     lambda_t: Optional[float] = LambdaOpt,
+    prior: Optional[str] = PriorOpt,
     lambda_c: Optional[float] = LambdaCOpt,
     camera: Optional[str] = CameraOpt,
     focal_length: Optional[float] = FocalOpt,
@@ -194,7 +200,7 @@ def track(
 
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     check_output_dir(output)
     detector = DlibDetector(upsample=upsample, cnn=cnn)

@@ -18,10 +18,11 @@ Measures per configuration (mean over the faces unless said):
     on which it is lower than A6-WP's;
 ``fold_free``
     fraction of faces with ``e_flip = 0`` (frontal, cameras, synthetic);
-``identity_spread``
-    :func:`identity_spread` over the ``cameras`` faces: how much a subject's 14 shape
-    parameters vary across its images, relative to how much they vary across subjects
-    (lower: more consistent);
+``identity_spread``, ``identity_icc``
+    :func:`identity_spread` and :func:`identity_icc` over the ``cameras`` faces (mirrored
+    faces' shapes mapped back): how much a subject's 14 shape parameters vary across its
+    images, relative to how much they vary across subjects (spread: lower is more consistent;
+    ICC: higher is);
 ``vertex_mse``
     the synthetic 3D error (model units², after similarity alignment, as in
     :mod:`candidefit.evaluation`).
@@ -54,9 +55,11 @@ from .synthetic import SyntheticConfig, face_seeds, generate_face, max_displacem
 __all__ = [
     "StudyConfig",
     "PRIOR_SWEEPS",
+    "CONTINUATIONS",
     "REFERENCES",
     "study_configs",
     "identity_spread",
+    "identity_icc",
     "run_prior_study",
     "study_table",
     "write_prior_study",
@@ -65,37 +68,42 @@ __all__ = [
 #: The λ_t sweep of each prior (FitOptions.prior, λ_t values).
 PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
     "normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
-    "normals-hinge": (1.0, 2.0, 3.0, 5.0, 7.0, 10.0),
-    "area-normals": (3.0, 10.0, 30.0),
-    "turn-hinge": (30.0, 100.0, 300.0),
+    "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0),
+    "area-normals": (3.0, 10.0),
+    "turn-hinge": (100.0, 300.0),
 }
+#: λ_t continuations (prior, start λ_t, lambda_floor).
+CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
 #: The reference methods, without a prior.
 REFERENCES = ("A6-WP", "DLT")
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """One row of the study: a method, and for DLT-S-λ the prior and its weight."""
+    """One row of the study: a method, and for DLT-S-λ the prior, its weight and (for the λ_t
+    continuation) the lowest weight ``lambda_floor``."""
 
     label: str
     method: str
     prior: str | None = None
     lambda_t: float | None = None
+    lambda_floor: float | None = None
 
     def options(self) -> dict:
         """Keyword options of :func:`candidefit.fitting.fit_landmarks`."""
         kw = {"method": self.method}
         if self.prior is not None:
-            kw.update(prior=self.prior, lambda_t=self.lambda_t)
+            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor)
         return kw
 
 
 def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[StudyConfig]:
-    """The references, then every prior over its λ_t sweep."""
+    """The references, every prior over its λ_t sweep, then the continuations."""
     sweeps = PRIOR_SWEEPS if sweeps is None else sweeps
     out = [StudyConfig(m, m) for m in REFERENCES]
     for prior, lams in sweeps.items():
         out += [StudyConfig(f"{prior} λ_t={lt:g}", "DLT-S-lambda", prior, float(lt)) for lt in lams]
+    out += [StudyConfig(f"{prior} λ_t={lt:g}→{lf:g}", "DLT-S-lambda", prior, lt, lf) for prior, lt, lf in CONTINUATIONS]
     return out
 
 
@@ -129,6 +137,34 @@ def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | 
     return float(math.sqrt(within / between)) if between > 0 else float("nan")
 
 
+def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
+    """Mean over the shape units of the intraclass correlation ``σ_b²/(σ_b² + σ_w²)`` (σ_b²:
+    variance of the subjects' mean parameter, σ_w²: mean variance within a subject); 1 when
+    every subject's images agree, 0 when the images say nothing about the subject. Units that
+    never vary are left out; NaN with fewer than two subjects."""
+    S = np.asarray(shapes, dtype=float)
+    subj = np.asarray(subjects)
+    names = sorted(set(subj.tolist()))
+    if len(names) < 2:
+        return float("nan")
+    within = np.mean([S[subj == s].var(axis=0) for s in names], axis=0)
+    between = np.array([S[subj == s].mean(axis=0) for s in names]).var(axis=0)
+    total = within + between
+    ok = total > 0
+    return float(np.mean(between[ok] / total[ok])) if ok.any() else float("nan")
+
+
+def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequence[str]) -> np.ndarray:
+    """Shape parameters of mirrored faces mapped back: of CANDIDE-3's shape units only
+    "Eyes vertical difference" changes under a mirror (its sign)."""
+    S = np.array(shapes, dtype=float)
+    flip = np.asarray(mirrored, dtype=bool)
+    for j, n in enumerate(names):
+        if n == "Eyes vertical difference":
+            S[flip, j] *= -1.0
+    return S
+
+
 # ------------------------------------------------------------------------------------------
 # Running
 # ------------------------------------------------------------------------------------------
@@ -136,14 +172,14 @@ def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | 
 _DATA: dict = {}
 
 
-def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, muct_path):
+def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
     from .muct import paper_protocol_faces, read_muct
 
     scheme = muct68()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
         faces = read_muct(muct_path, scheme=scheme, warn=lambda msg: None).faces
-    frontal = paper_protocol_faces(faces)
+    frontal = paper_protocol_faces(faces, n_frontal)
     subjects = sorted({f.info.subject for f in faces})[::subject_step]
     keep = set(subjects)
     cameras = [f for f in faces if f.info.subject in keep]
@@ -154,11 +190,11 @@ def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, 
             "synthetic": synth}
 
 
-def _init(model, subject_step, trials, seed, muct_path):
+def _init(*args):
     from threadpoolctl import threadpool_limits
 
     _DATA["limits"] = threadpool_limits(1)
-    _DATA.update(_load_faces(model, subject_step, trials, seed, muct_path))
+    _DATA.update(_load_faces(*args))
 
 
 def _fit_muct(face, scheme, model, kw):
@@ -184,6 +220,9 @@ def _run_config(config: StudyConfig) -> dict:
         smse.append(r.mse_px2)
         sflip.append(r.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
+    shapes = _unmirrored_shapes(np.array([r.shape for r in cams]), [f.info.mirrored for f in d["cameras"]],
+                                model.shape_unit_names)
+    subjects = [f.info.subject for f in d["cameras"]]
     return {
         **asdict(config),
         "frontal_mse_per_face": [r.mse_px2 for r in frontal],
@@ -192,8 +231,8 @@ def _run_config(config: StudyConfig) -> dict:
         "frontal_e_flip_mean": float(np.mean([r.e_flip for r in frontal])),
         "cameras_mse": float(np.mean([r.mse_px2 for r in cams])),
         "cameras_fold_free": float(np.mean([r.e_flip == 0 for r in cams])),
-        "identity_spread": identity_spread(np.array([r.shape for r in cams]),
-                                           [f.info.subject for f in d["cameras"]], ds),
+        "identity_spread": identity_spread(shapes, subjects, ds),
+        "identity_icc": identity_icc(shapes, subjects),
         "synthetic_mse": float(np.mean(smse)),
         "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
         "vertex_mse": float(np.mean(vmse)),
@@ -204,7 +243,8 @@ def _run_config(config: StudyConfig) -> dict:
 
 def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyConfig] | None = None,
                     subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
-                    muct_path=None, progress: Callable[[int, int], None] | None = None) -> dict:
+                    muct_path=None, progress: Callable[[int, int], None] | None = None,
+                    frontal: int = 104) -> dict:
     """Run every configuration on the three sets of faces (module docstring).
 
     Parameters
@@ -221,6 +261,8 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     muct_path : path, optional
         Default ``../shared/muct/muct68.csv``.
     progress : callable(done, total), optional
+    frontal : int
+        Number of frontal faces (the paper's protocol: 104).
 
     Returns
     -------
@@ -233,7 +275,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     model = model if model is not None else load_model()
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()
-    args = (model, subject_step, trials, seed, muct_path)
+    args = (model, subject_step, trials, seed, muct_path, frontal)
     rows: list[dict | None] = [None] * len(configs)
     if jobs == 1:
         _init(*args)
@@ -265,12 +307,13 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""
     head = ("| configuration | frontal MSE px² | below A6-WP | fold-free frontal | fold-free all cameras "
-            "| identity spread | synthetic vertex_mse | synthetic fold-free | ms/fit |")
-    lines = [head, "|" + "---|" * 9]
+            "| identity spread | identity ICC | synthetic vertex_mse | synthetic fold-free | ms/fit |")
+    lines = [head, "|" + "---|" * 10]
     for r in study["rows"]:
         below = "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%"
         lines.append(f"| {r['label']} | {r['frontal_mse']:.2f} | {below} | {100 * r['frontal_fold_free']:.1f}% "
                      f"| {100 * r['cameras_fold_free']:.2f}% | {r['identity_spread']:.3f} "
+                     f"| {r['identity_icc']:.3f} "
                      f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
                      f"| {r['time_ms_median']:.1f} |")
     return "\n".join(lines) + "\n"
@@ -290,12 +333,16 @@ def _plot(study: dict, path: Path) -> None:
               ("identity_spread", "identity spread (lower: more consistent)", 1.0))
     for ax, (key, label, _) in zip(axes, panels):
         for prior in priors:
-            pts = [r for r in rows if r["prior"] == prior]
+            pts = [r for r in rows if r["prior"] == prior and r["lambda_floor"] is None]
             ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)
             for r in pts:
                 ax.annotate(f"{r['lambda_t']:g}", (r["frontal_mse"], r[key]), fontsize=7,
                             textcoords="offset points", xytext=(3, 3))
         for r in rows:
+            if r["lambda_floor"] is not None:
+                ax.plot([r["frontal_mse"]], [r[key]], "ks", ms=6, mfc="none")
+                ax.annotate(r["label"], (r["frontal_mse"], r[key]), fontsize=7, textcoords="offset points",
+                            xytext=(4, 4))
             if r["prior"] is None:
                 ax.plot([r["frontal_mse"]], [r[key]], "kx" if r["method"] == "DLT" else "k^", ms=8)
                 ax.annotate(r["label"], (r["frontal_mse"], r[key]), fontsize=8, textcoords="offset points",

@@ -1,0 +1,53 @@
+"""The prior study (candidefit.prior_study): its identity measures and a small run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from candidefit.prior_study import (StudyConfig, identity_icc, identity_spread, run_prior_study,
+                                    study_configs, write_prior_study)
+
+
+def test_identity_measures_on_constructed_shapes():
+    rng = np.random.default_rng(0)
+    subjects = np.repeat(np.arange(20), 5)
+    means = rng.normal(0, 1.0, (20, 14))
+    exact = means[subjects]
+    assert identity_spread(exact, subjects) == pytest.approx(0.0, abs=1e-12)
+    assert identity_icc(exact, subjects) == pytest.approx(1.0)
+    noisy = exact + rng.normal(0, 1.0, exact.shape)  # as much within as between
+    assert 0.7 < identity_spread(noisy, subjects) < 1.4
+    assert 0.3 < identity_icc(noisy, subjects) < 0.7
+    assert identity_icc(rng.normal(0, 1, exact.shape), subjects) < 0.2  # images say nothing
+    # a per-unit scale changes the spread's weighting, not a uniform one
+    assert identity_spread(noisy, subjects, np.full(14, 3.0)) == pytest.approx(identity_spread(noisy, subjects))
+    assert np.isnan(identity_spread(exact[:5], subjects[:5]))
+
+
+def test_study_configs_cover_every_prior_and_the_references():
+    from candidefit.prior import PRIORS
+
+    configs = study_configs()
+    assert {c.prior for c in configs if c.prior} == set(PRIORS)
+    assert [c.method for c in configs[:2]] == ["A6-WP", "DLT"]
+    assert any(c.lambda_floor is not None for c in configs)
+
+
+def test_small_prior_study_run_and_files(model, tmp_path):
+    configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0),
+               StudyConfig("normals-hinge λ_t=5", "DLT-S-lambda", "normals-hinge", 5.0)]
+    study = run_prior_study(model, configs, subject_step=92, trials=2, frontal=24)
+    assert study["frontal_faces"] == 24 and study["camera_subjects"] == 2
+    a6, normals, hinge = study["rows"]
+    assert a6["frontal_below_a6_wp"] == 0.0  # never strictly below itself
+    for r in (normals, hinge):
+        assert r["frontal_fold_free"] == 1.0  # both priors keep every frontal face unfolded
+        assert r["frontal_mse"] < a6["frontal_mse"] and r["frontal_below_a6_wp"] > 0.9
+        assert 0.0 <= r["cameras_fold_free"] <= 1.0 and 0.0 <= r["identity_icc"] <= 1.0
+    assert hinge["frontal_mse"] < normals["frontal_mse"]  # the weaker Eq. 9 term fits closer
+    written = write_prior_study(study, tmp_path, "candidefit evaluate --prior-study")
+    names = {p.name for p in written}
+    assert {"prior_study.json", "prior_study.md"} <= names
+    assert json.loads((tmp_path / "prior_study.json").read_text())["rows"][1]["prior"] == "normals"
+    assert "| normals-hinge λ_t=5 |" in (tmp_path / "prior_study.md").read_text()
