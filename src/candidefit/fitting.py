@@ -40,7 +40,7 @@ from . import cameras as cams
 from .errors import InputError
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
-from .prior import PRIORS, PriorTerm, TopologyPrior, make_prior
+from .prior import PRIORS, PriorTerm, TopologyPrior
 from .result import FitResult
 from .subsets import LAMBDA_C_DEFAULT, SubsetSplit, split_parameters
 
@@ -530,8 +530,7 @@ class _Solver:
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
                  prior: PriorTerm | None = None):
         self.setup = setup
-        self.term = prior if prior is not None else make_prior("normals", setup.model.vertices,
-                                                                setup.model.triangles)
+        self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = f
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
@@ -939,8 +938,8 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    term = make_prior(options.prior, setup.model.vertices, setup.model.triangles,
-                      angle_deg=options.prior_angle, hinge_weight=options.prior_hinge_weight)
+    term = setup.prior.term(options.prior, angle_deg=options.prior_angle,
+                            hinge_weight=options.prior_hinge_weight)
     solver = _Solver(setup, f, lambda_eff, corr, camera, p, term)
     solver.sweeps = options.sweeps
     history = [solver.cost()]

@@ -105,6 +105,8 @@ class TopologyPrior:
         Neutral triangle edges.
     de1, de2 : ndarray (K, T, 3)
         Change of the edges per unit of each parameter.
+    area_bar : ndarray (T,)
+        Neutral triangle areas.
     """
 
     triangles: np.ndarray
@@ -113,6 +115,7 @@ class TopologyPrior:
     e2_bar: np.ndarray
     de1: np.ndarray
     de2: np.ndarray
+    area_bar: np.ndarray | None = None
 
     @classmethod
     def from_basis(cls, v_bar: np.ndarray, triangles: np.ndarray, basis: np.ndarray) -> "TopologyPrior":
@@ -121,7 +124,13 @@ class TopologyPrior:
         D = basis.T.reshape(-1, n, 3)  # (K, N, 3)
         e1, e2 = _edges(v_bar, triangles)
         de1, de2 = _edges(D, triangles)
-        return cls(triangles, triangle_normals(v_bar, triangles), e1, e2, de1, de2)
+        return cls(triangles, triangle_normals(v_bar, triangles), e1, e2, de1, de2,
+                   triangle_areas(v_bar, triangles))
+
+    def term(self, name: str, **params) -> "PriorTerm":
+        """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
+        recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
+        return _build_prior(name, self.n_bar, self.area_bar, params)
 
     def edges(self, p: np.ndarray):
         """Edges of the deformed triangles for parameters ``p`` (K,)."""
@@ -399,6 +408,10 @@ def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) ->
 
     ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) and
     are not None go to its constructor; the others are ignored."""
+    return _build_prior(name, triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), params)
+
+
+def _build_prior(name: str, n_bar: np.ndarray, area_bar: np.ndarray, params: dict) -> PriorTerm:
     cls = PRIORS[name]
     kw = {k: v for k, v in params.items() if k in cls.parameters and v is not None}
-    return cls(triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), **kw)
+    return cls(n_bar, area_bar, **kw)
