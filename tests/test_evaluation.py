@@ -111,6 +111,19 @@ def test_json_output_has_the_issue_keys(capsys):
     assert [x["mse_px2"] for x in d["sweeps"]["lambda_t"]["DLT-S-lambda"] if x["lambda_t"] == 10.0] == [main]
 
 
+def test_jaw_option_chooses_the_synthetic_protocol(capsys):
+    """--jaw vertices: jaw points on their vertices, fitted with the fixed contour; the default
+    puts them on the silhouette and fits the dynamic contour (different fits, same faces)."""
+    args = ["--trials", "3", "--no-sweeps", "--variants", "DLT-S-lambda", "--json"]
+    sil = json.loads(_run_cli(args, capsys))
+    ver = json.loads(_run_cli(args + ["--jaw", "vertices"], capsys))
+    assert sil["config"]["synthetic"]["jaw"] == "silhouette" and ver["config"]["synthetic"]["jaw"] == "vertices"
+    a, b = sil["variants"]["DLT-S-lambda"], ver["variants"]["DLT-S-lambda"]
+    assert a["neutral_vertex_mse"] == b["neutral_vertex_mse"]  # the same true faces
+    assert a["mse_px2"] != b["mse_px2"]
+    assert a["e_flip_max"] == 0 and b["e_flip_max"] == 0
+
+
 @pytest.mark.parametrize("args,option", [
     (["--noise", "-1"], "--noise"),
     (["--trials", "0"], "--trials"),
@@ -123,6 +136,7 @@ def test_json_output_has_the_issue_keys(capsys):
     (["--landmarks", "ibug49"], "--landmarks"),
     (["--jobs", "0"], "--jobs"),
     (["--data", "real", "--images", "/nonexistent/dir"], "--images"),
+    (["--jaw", "chin"], "jaw"),
 ])
 def test_bad_options_refused_with_one_line(args, option, capsys):
     with pytest.raises(InputError) as exc:
