@@ -178,8 +178,9 @@ class FitOptions:
     lambda_floor : float, optional
         λ_t continuation: once the fit has converged with no folded triangle, divide the prior
         weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
-        ``lambda_t``); the last converged fold-free state is returned. None: the fixed weight
-        ``lambda_t`` (the paper).
+        ``lambda_t``); the last converged fold-free state is returned, and
+        ``FitResult.lambda_t_effective`` is the weight it was fitted with. None: the fixed
+        weight ``lambda_t`` (the paper).
     scale_invariant : bool
         Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
         whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
