@@ -5,7 +5,9 @@ The problem (Eq. 10 of Grasshof et al.)::
     min  Σ_i ‖v′_i − f′_i‖²  +  λ_t · g(T̂)          over the camera, s and a
 
 with ``v̂ = v̄ + S·s + A·a`` (Eq. 1), ``v′`` the camera projection of the feature-point model
-points and ``g`` the topology-preserving prior (Eq. 9, :mod:`candidefit.prior`).
+points and ``g`` the topology-preserving prior (Eq. 9, :mod:`candidefit.prior`; another prior
+term can be chosen with ``FitOptions.prior``, and ``FitOptions.lambda_floor`` relaxes ``λ_t``
+while the fit stays fold-free).
 
 Procedures (``METHODS``):
 

@@ -7,6 +7,13 @@ parameters, every triangle edge is too, and the normals' derivatives are closed-
 
 ``e_flip`` counts the triangles whose normal turned by more than 90° from the neutral model
 (``n̂_k · n̄_k < 0``); ``e_flipw`` sums the areas of those triangles (deformed, model units²).
+
+The solver of :mod:`candidefit.fitting` uses a prior through the :class:`PriorTerm` protocol
+(residuals, their analytic Jacobian, the fold count), selected by name (:data:`PRIORS`,
+``FitOptions.prior``): :class:`NormalsPrior` (Eq. 9, the default), :class:`NormalsHingePrior`
+(Eq. 9 plus a squared hinge on turns past ``θ₀``), :class:`AreaNormalsPrior` (Eq. 9 weighted by
+the neutral areas) and :class:`TurnHingePrior` (the hinge alone). docs/estimator.md compares
+them.
 """
 
 from __future__ import annotations
