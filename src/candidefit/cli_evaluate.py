@@ -51,8 +51,9 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
             err.print(f"wrote {len(written)} files to {output}")
     if json_out:
         from .cli_common import print_json
+        from .result import _clean
 
-        print_json(study)
+        print_json(_clean(study))
         return
     typer.echo(study_table(study), nl=False)
 

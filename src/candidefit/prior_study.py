@@ -50,6 +50,7 @@ from .fitting import fit_landmarks
 from .io_utils import atomic_write_text
 from .landmarks import get_scheme, muct68
 from .model import CandideModel, load_model
+from .result import _clean
 from .synthetic import SyntheticConfig, face_seeds, generate_face, max_displacement
 
 __all__ = [
@@ -369,7 +370,7 @@ def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[
     out.mkdir(parents=True, exist_ok=True)
     written = []
     p = out / "prior_study.json"
-    atomic_write_text(p, json.dumps(study, indent=1) + "\n")
+    atomic_write_text(p, json.dumps(_clean(study), indent=1, allow_nan=False) + "\n")
     written.append(p)
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:
