@@ -45,6 +45,12 @@ __all__ = [
     "write_table",
     "check_output_dir",
     "ExponentialSmoother",
+    "WarmStart",
+    "WarmStartGuard",
+    "warm_start_point",
+    "camera_scale",
+    "fit_tracked_frame",
+    "WARM_START_LEAK",
     "SHAPE_SETTLE_FRAMES",
 ]
 
@@ -431,24 +437,216 @@ class ExponentialSmoother:
         self.state = None
 
 
+#: Fraction ``κ`` of the previous frame's action parameters dropped from a warm start
+#: (``a₀ = (1 − κ)·a_prev``); see :func:`warm_start_point`.
+WARM_START_LEAK = 0.1
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """The starting point of a warm-started fit (read by :func:`candidefit.fitting.fit_landmarks`
+    as its ``initial``): shape and action parameters, no camera (so the camera is estimated
+    afresh by the DLT from the model at these parameters)."""
+
+    shape: np.ndarray
+    animation: np.ndarray
+    camera: None = None
+
+
+def warm_start_point(previous: FitResult, leak: float = WARM_START_LEAK) -> WarmStart:
+    """The warm start of the next frame: actions ``a₀ = (1 − κ)·a_prev``, neutral shape, no camera.
+
+    Why not the previous camera and parameters as they are: the fit stops early (``tol``, see
+    docs/estimator.md) in a flat valley where the projective camera's 11 degrees of freedom and
+    the shape/action units trade off. Started from the previous result, every frame continues
+    that descent by an iteration or two, and over a video the camera walks down the valley
+    (pitch drift, focal length collapse, finally an exploded mesh). Re-estimating the camera by
+    the DLT every frame anchors the pose; the leak ``κ`` bounds the drift of the parameters
+    (a step δ per frame settles at ``|Δp| ≈ δ/κ`` instead of growing). The shape starts neutral:
+    until the video's shape is fixed (:func:`track_video`), each frame estimates its own, as a
+    cold fit does, so that their median pools independent estimates; afterwards the fixed
+    shape replaces it.
+
+    Parameters
+    ----------
+    previous : FitResult
+        The previous frame's fit.
+    leak : float
+        ``κ`` in [0, 1]; 0 keeps the parameters, 1 is a cold start.
+
+    Returns
+    -------
+    WarmStart
+    """
+    if not 0.0 <= leak <= 1.0:
+        raise InputError(f"warm-start leak must be in [0, 1], got {leak}")
+    return WarmStart(np.zeros_like(np.asarray(previous.shape, dtype=float)),
+                     (1.0 - float(leak)) * np.asarray(previous.animation, dtype=float))
+
+
+def _feature_radius(points: np.ndarray) -> float:
+    """RMS distance of the feature points from their centroid (pixels)."""
+    return float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1))))
+
+
+def camera_scale(result: FitResult) -> float | None:
+    """Pixels per model unit at the face: ``f / t_z`` of the pose camera, ``scale`` of a weak one.
+
+    None when the fit has no pose camera or the face is not in front of the camera.
+    """
+    cam = result.pose_camera if result.pose_camera is not None else result.camera
+    t = np.asarray(getattr(cam, "t", ()), dtype=float).ravel()
+    if t.size == 3:
+        return float(cam.focal_length / t[2]) if t[2] > 0 and math.isfinite(t[2]) else None
+    scale = getattr(cam, "scale", None)
+    return float(scale) if scale is not None and math.isfinite(scale) and scale > 0 else None
+
+
+class WarmStartGuard:
+    """Decides whether a warm-started fit is as good as a cold fit would be, by cheap tests.
+
+    A warm start is accepted only if all of these hold (else the frame is refitted cold):
+
+    1. everything is finite and the face is in front of the camera;
+    2. the fit error relative to the face size, ``rmse / ρ`` (ρ the feature points' RMS radius),
+       is at most ``error_factor`` times the median of the last ``history`` accepted frames
+       (plus ``error_slack``);
+    3. the camera scale (:func:`camera_scale`) is within a factor ``scale_factor`` of the
+       median of the last accepted frames;
+    4. every projected mesh vertex lies inside the face box widened by ``box_margin`` box
+       sizes on each side.
+
+    Parameters
+    ----------
+    error_factor, error_slack, scale_factor, box_margin : float
+    history : int
+        Accepted frames remembered (:meth:`record`); :meth:`reset` after a frame without a face.
+    """
+
+    def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
+                 box_margin: float = 1.0, history: int = 10):
+        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
+        self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
+        self._errors: list[float] = []
+        self._scales: list[float] = []
+
+    def reset(self) -> None:
+        """Forget the accepted frames (a new shot, or a frame without a face)."""
+        self._errors.clear()
+        self._scales.clear()
+
+    def record(self, face: FaceFit) -> None:
+        """Remember an accepted frame's relative error and camera scale."""
+        r = face.result
+        rho = _feature_radius(r.landmarks)
+        scale = camera_scale(r)
+        if rho > 0 and math.isfinite(r.reprojection_rmse_px):
+            self._errors = (self._errors + [r.reprojection_rmse_px / rho])[-self.history:]
+        if scale is not None:
+            self._scales = (self._scales + [scale])[-self.history:]
+
+    def rejection(self, face: FaceFit) -> str | None:
+        """Why the warm-started ``face`` is not accepted, or None if it is.
+
+        Returns
+        -------
+        str or None
+            ``'not finite'``, ``'fit error'``, ``'camera scale'`` or ``'mesh outside the face box'``.
+        """
+        r = face.result
+        verts = r.projected_vertices()
+        scale = camera_scale(r)
+        if not (np.all(np.isfinite(verts)) and math.isfinite(r.reprojection_rmse_px)) or scale is None:
+            return "not finite"
+        rho = _feature_radius(r.landmarks)
+        if self._errors and r.reprojection_rmse_px / max(rho, 1e-12) > \
+                self.error_factor * float(np.median(self._errors)) + self.error_slack:
+            return "fit error"
+        if self._scales:
+            ratio = scale / float(np.median(self._scales))
+            if not (1.0 / self.scale_factor <= ratio <= self.scale_factor):
+                return "camera scale"
+        x0, y0, x1, y1 = face.box
+        mx, my = self.box_margin * (x1 - x0), self.box_margin * (y1 - y0)
+        if np.any(verts[:, 0] < x0 - mx) or np.any(verts[:, 0] > x1 + mx) or \
+                np.any(verts[:, 1] < y0 - my) or np.any(verts[:, 1] > y1 + my):
+            return "mesh outside the face box"
+        return None
+
+
+def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
+                fixed_shape: np.ndarray | None) -> ImageFit:
+    """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
+    face = fit.faces[0]
+    t = time.perf_counter()
+    res = fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), model=model,
+                        options=options, image_size=fit.image_size, fixed_shape=fixed_shape)
+    t_fit = time.perf_counter() - t
+    cold = replace(face, result=res, timing={**face.timing, "fit": face.timing["fit"] + t_fit})
+    return replace(fit, faces=(cold, *fit.faces[1:]),
+                   timing={**fit.timing, "fit": fit.timing["fit"] + t_fit})
+
+
+def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
+                      previous: FitResult | None, guard: WarmStartGuard | None,
+                      fixed_shape: np.ndarray | None = None,
+                      leak: float = WARM_START_LEAK) -> tuple[ImageFit, bool, str | None]:
+    """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
+
+    Parameters
+    ----------
+    frame : ndarray
+        ``HxWx3`` BGR frame.
+    detector, model, options
+        As for :func:`fit_image`.
+    previous : FitResult or None
+        The previous frame's fit (None: fit cold).
+    guard : WarmStartGuard or None
+        Tests the warm-started fit (None: accept it untested).
+    fixed_shape : ndarray (14,), optional
+    leak : float
+        See :func:`warm_start_point`.
+
+    Returns
+    -------
+    fit : ImageFit
+    warm : bool
+        Whether the first face's result is the warm-started fit.
+    rejected : str or None
+        The guard's reason when a warm start was rejected (the frame was then fitted cold).
+    """
+    start = warm_start_point(previous, leak) if previous is not None else None
+    fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape)
+    if not fit.faces:
+        return fit, False, None
+    if start is None:
+        return fit, False, None
+    reason = guard.rejection(fit.faces[0]) if guard is not None else None
+    if reason is None:
+        return fit, True, None
+    return _refit_cold(fit, model, options, fixed_shape), False, reason
+
+
 def table_columns(model: CandideModel) -> list[str]:
     """Column names of the per-frame table, in order."""
     return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
              "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
-             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed"]
+             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start"]
             + [f"shape:{n}" for n in model.shape_unit_names]
             + [f"animation:{n}" for n in model.animation_unit_names])
 
 
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
               shape: np.ndarray | None = None, animation: np.ndarray | None = None,
-              shape_fixed: bool = False) -> dict[str, Any]:
+              shape_fixed: bool = False, warm_start: bool = False) -> dict[str, Any]:
     """One row of the per-frame table (NaN where no face was found).
 
-    ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions).
+    ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions);
+    ``warm_start`` says whether the fit is the warm-started one (False: fitted cold).
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
-    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None, shape_fixed=bool(shape_fixed))
+    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
+               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start))
     if face is None:
         row["e_flip"] = None
         return row
@@ -518,7 +716,10 @@ class TrackResult:
     files : dict
         ``table`` (list of paths), ``video`` (path or None), ``json`` (path or None).
     warnings : list of str
-        E.g. a truncated video.
+        E.g. a truncated video, warm starts rejected.
+    warm_start_rejected : list of (int, str)
+        Frames whose warm-started fit the :class:`WarmStartGuard` rejected (they were fitted
+        cold), with the reason.
     """
 
     rows: list
@@ -526,6 +727,7 @@ class TrackResult:
     shape: np.ndarray | None
     files: dict
     warnings: list
+    warm_start_rejected: list = field(default_factory=list)
 
     @property
     def n_frames(self) -> int:
@@ -536,8 +738,12 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: counts, shared shape, files, warnings."""
+        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), shared
+        shape, files, warnings."""
         return _clean({"frames": self.n_frames, "frames_with_face": self.n_found,
+                       "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
+                       "warm_start_rejected": len(self.warm_start_rejected),
+                       "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
                        "shape": None if self.shape is None else self.shape,
                        "files": self.files, "warnings": self.warnings})
 
@@ -561,8 +767,12 @@ def track_video(
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
 
-    Each frame: the largest detected face is fitted, starting from the previous frame's camera
-    and parameters when that frame had a face (``warm_start``). Once ``settle_frames`` frames
+    Each frame: the chosen face (:func:`fit_image`) is fitted, starting from the previous
+    frame's parameters when that frame had a face (``warm_start``; :func:`warm_start_point`:
+    the camera is re-estimated every frame and the parameters leak towards the neutral face).
+    The warm-started fit is kept only if the :class:`WarmStartGuard` accepts it; otherwise the
+    frame is refitted cold, ``warm_start`` is false in its row, and the frame is counted in
+    ``warm_start_rejected`` and a warning. Once ``settle_frames`` frames
     have a face, the shape parameters are fixed to the median of their shapes and later frames
     are fitted with that shape (the first frames keep their own; ``shape_fixed`` marks the rows).
     ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
@@ -581,7 +791,8 @@ def track_video(
     share_shape : bool
         Fix the shape after ``settle_frames`` (else every frame estimates its own).
     warm_start : bool
-        Start each fit from the previous frame's result.
+        Start each fit from the previous frame's result (False: every frame is fitted cold,
+        ``--no-warm-start``).
     smooth : float, optional
         Exponential smoothing factor in (0, 1] for the action parameters.
     write_video : bool
@@ -625,6 +836,8 @@ def track_video(
         shapes: list[np.ndarray] = []
         fixed_shape: np.ndarray | None = None
         previous: FitResult | None = None
+        guard = WarmStartGuard()
+        rejected: list[tuple[int, str]] = []
         files: dict[str, Any] = {"table": [], "video": None}
         writer = VideoOverlayWriter(out_dir / f"{stem}_overlay.mp4", fps) if write_video else None
         bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
@@ -634,10 +847,16 @@ def track_video(
             for index, t_s, frame in frames:
                 if max_frames is not None and index >= max_frames:
                     break
-                fit = fit_image(frame, detector, model=model, options=opts,
-                                initial=previous if warm_start else None, fixed_shape=fixed_shape)
+                fit, warm, reason = fit_tracked_frame(frame, detector, model, opts,
+                                                      previous if warm_start else None, guard, fixed_shape)
                 face = fit.faces[0] if fit.faces else None
                 previous = face.result if face is not None else None
+                if reason is not None:
+                    rejected.append((index, reason))
+                if face is not None:
+                    guard.record(face)
+                else:
+                    guard.reset()
                 animation = None
                 if face is not None:
                     if fixed_shape is None:
@@ -646,7 +865,7 @@ def track_video(
                 elif smoother is not None:
                     smoother.reset()
                 rows.append(frame_row(model, index, t_s, face, None, animation,
-                                      shape_fixed=fixed_shape is not None))
+                                      shape_fixed=fixed_shape is not None, warm_start=warm))
                 if writer is not None:
                     writer.write(_frame_overlay(frame, face, model, animation))
                 if on_frame is not None:
@@ -668,7 +887,11 @@ def track_video(
             files["video"] = str(writer.path)
         files["table"] = [str(p) for p in write_table(rows, columns, out_dir / f"{stem}_track.csv")]
     caught = [str(w.message) for w in wlist]
-    return TrackResult(rows, columns, fixed_shape, files, caught)
+    if rejected:
+        reasons = sorted({r for _, r in rejected})
+        caught.append(f"warm start rejected on {len(rejected)} of {len(rows)} frames "
+                      f"({', '.join(reasons)}); those frames were fitted cold")
+    return TrackResult(rows, columns, fixed_shape, files, caught, rejected)
 
 
 def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:

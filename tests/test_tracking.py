@@ -1,0 +1,245 @@
+"""Tracking that cannot run away: warm-started fits on videos of known motion against cold
+per-frame fits, and the warm-start guard (candidefit.pipeline.WarmStartGuard)."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from candidefit.cameras import rotation_from_euler  # noqa: E402
+from candidefit.detect import Detection, landmarks_box  # noqa: E402
+from candidefit.fitting import FitOptions, fit_landmarks  # noqa: E402
+from candidefit.landmarks import read_landmarks  # noqa: E402
+from candidefit.pipeline import (  # noqa: E402
+    WARM_START_LEAK,
+    FaceFit,
+    WarmStartGuard,
+    fit_image,
+    fit_tracked_frame,
+    track_video,
+    warm_start_point,
+)
+
+MOTIONS = ("roll", "shift", "scale", "static")
+PHOTOS = ("image_0010.png", "obama.jpg")
+N_FRAMES = 40
+WIDTH = 480
+ROLL_AMPLITUDE_DEG = 15.0
+POSE_TOLERANCE_DEG = 3.0
+
+
+def applied_roll(k: int, n: int = N_FRAMES) -> float:
+    """The roll video's image rotation at frame ``k`` (degrees, counter-clockwise)."""
+    return ROLL_AMPLITUDE_DEG * float(np.sin(2.0 * np.pi * k / n))
+
+
+def motion_frames(image: np.ndarray, centre: tuple[float, float], motion: str, n: int = N_FRAMES) -> list:
+    """``n`` frames of ``image`` moved by a known 2D motion about the face centre ``centre``:
+    ``roll`` (rotation ±15°, one sine period), ``shift`` (2 px per frame to the right),
+    ``scale`` (1.0 to 1.3) or ``static``."""
+    h, w = image.shape[:2]
+    frames = []
+    for k in range(n):
+        if motion == "roll":
+            M = cv2.getRotationMatrix2D(centre, applied_roll(k, n), 1.0)
+        elif motion == "shift":
+            M = np.float32([[1, 0, 2 * k - n], [0, 1, 0]])
+        elif motion == "scale":
+            M = cv2.getRotationMatrix2D(centre, 0.0, 1.0 + 0.3 * k / (n - 1))
+        else:
+            M = np.float32([[1, 0, 0], [0, 1, 0]])
+        frames.append(cv2.warpAffine(image, M, (w, h), borderMode=cv2.BORDER_REFLECT))
+    return frames
+
+
+def write_video(frames: list, path: Path) -> Path:
+    """Motion-JPEG AVI at 10 frames/s."""
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    return path
+
+
+class CachingDetector:
+    """Runs the wrapped detector once per distinct frame (the warm and the cold pass decode the
+    same frames), so that the two passes see identical landmarks and dlib runs once."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.seen: dict[str, list] = {}
+
+    def detect(self, image):
+        key = hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
+        if key not in self.seen:
+            self.seen[key] = self.detector.detect(image)
+        return self.seen[key]
+
+
+@pytest.fixture(scope="module")
+def tracked(shared_dir, model, tmp_path_factory):
+    """Every (photo, motion) video tracked warm (the default) and cold (``warm_start=False``):
+    ``{(photo, motion): (warm TrackResult, cold TrackResult, per-frame projected vertices of
+    the warm fit, face size in px, frame size)}``."""
+    pytest.importorskip("dlib")
+    from candidefit.detect import DlibDetector
+
+    detector = CachingDetector(DlibDetector(upsample=0))  # faces of ~130 px: one scan is enough
+    tmp = tmp_path_factory.mktemp("motion")
+    out = {}
+    for photo in PHOTOS:
+        img = cv2.imread(str(shared_dir / "images" / photo))
+        img = cv2.resize(img, (WIDTH, round(img.shape[0] * WIDTH / img.shape[1])), interpolation=cv2.INTER_AREA)
+        box = detector.detect(img)[0].box
+        centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
+        for motion in MOTIONS:
+            video = write_video(motion_frames(img, centre, motion), tmp / f"{Path(photo).stem}_{motion}.avi")
+            vertices: list = []
+            warm = track_video(video, detector, tmp / "warm", model=model, write_video=False,
+                               on_frame=lambda k, face: vertices.append(
+                                   None if face is None else face.result.projected_vertices()))
+            cold = track_video(video, detector, tmp / "cold", model=model, write_video=False, warm_start=False)
+            out[photo, motion] = (warm, cold, vertices, box[2] - box[0], (img.shape[1], img.shape[0]))
+    return out
+
+
+def _poses(res) -> np.ndarray:
+    return np.array([[r["yaw_deg"], r["pitch_deg"], r["roll_deg"]] for r in res.rows], dtype=float)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("photo", PHOTOS)
+@pytest.mark.parametrize("motion", MOTIONS)
+def test_warm_start_stays_with_cold_fits(tracked, photo, motion):
+    warm, cold, vertices, face_size, (w, h) = tracked[photo, motion]
+    assert warm.n_frames == cold.n_frames == N_FRAMES
+    assert warm.n_found == cold.n_found == N_FRAMES
+    # every frame after the first is warm-started and accepted; --no-warm-start fits all cold
+    assert [r["warm_start"] for r in warm.rows] == [False] + [True] * (N_FRAMES - 1)
+    assert warm.warm_start_rejected == [] and warm.summary()["warm_start_rejected"] == 0
+    assert not any(r["warm_start"] for r in cold.rows) and cold.summary()["frames_warm_started"] == 0
+    # yaw, pitch and roll within 3 degrees of the cold per-frame fit on EVERY frame
+    diff = np.abs(_poses(warm) - _poses(cold))
+    assert np.all(np.isfinite(diff))
+    assert diff.max() <= POSE_TOLERANCE_DEG, (diff.max(axis=0), diff.argmax(axis=0))
+    # no projected vertex leaves the image by more than the face size; no folds
+    v = np.array(vertices)
+    assert v.shape == (N_FRAMES, 113, 2)
+    assert v[..., 0].min() >= -face_size and v[..., 0].max() <= w + face_size
+    assert v[..., 1].min() >= -face_size and v[..., 1].max() <= h + face_size
+    assert all(r["e_flip"] == 0 for r in warm.rows)
+
+
+def _image_rotation_deg(yaw, pitch, roll, yaw0, pitch0, roll0) -> float:
+    """The rotation about the optical axis between two head poses (degrees, counter-clockwise
+    in the image): the angle of ``R·R₀ᵀ`` about the camera's z axis (y down)."""
+    M = rotation_from_euler(yaw, pitch, roll) @ rotation_from_euler(yaw0, pitch0, roll0).T
+    return -float(np.degrees(np.arctan2(M[1, 0], M[0, 0])))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("photo", PHOTOS)
+def test_roll_follows_the_applied_image_rotation(tracked, photo):
+    warm, cold, *_ = tracked[photo, "roll"]
+    for res in (warm, cold):
+        p = _poses(res)
+        fitted = np.array([_image_rotation_deg(*p[k], *p[0]) for k in range(N_FRAMES)])
+        applied = np.array([applied_roll(k) for k in range(N_FRAMES)])
+        assert np.abs(fitted - applied).max() <= POSE_TOLERANCE_DEG, np.round(fitted - applied, 1)
+    if photo == "obama.jpg":  # a frontal face: the roll angle itself follows the rotation
+        p = _poses(warm)
+        assert np.abs((p[:, 2] - p[0, 2]) - applied).max() <= POSE_TOLERANCE_DEG
+
+
+# --------------------------------------------------------------------------- the guard, without dlib
+
+
+@pytest.fixture(scope="module")
+def annotated_face(shared_dir, model):
+    """The annotated image_0010 face fitted cold, as a FaceFit with its landmarks' box."""
+    lm = read_landmarks(shared_dir / "images" / "image_0010.pts")
+    res = fit_landmarks(lm, model=model, image_size=(1280, 1024))
+    return FaceFit(res, lm, "ibug68", tuple(float(v) for v in landmarks_box(lm)), 1.0, {"fit": 0.0})
+
+
+def test_guard_accepts_a_good_fit_and_rejects_each_failure(annotated_face):
+    guard = WarmStartGuard()
+    guard.record(annotated_face)
+    assert guard.rejection(annotated_face) is None
+    r = annotated_face.result
+    exploded = replace(r, v_hat=r.v_hat * 20.0)  # the mesh leaves the face box
+    assert guard.rejection(replace(annotated_face, result=exploded)) == "mesh outside the face box"
+    worse = replace(r, reprojection_rmse_px=r.reprojection_rmse_px * 3.0)
+    assert guard.rejection(replace(annotated_face, result=worse)) == "fit error"
+    # the model points three times as large: the pose camera three times as far (scale / 3)
+    far = replace(r, model_points=r.model_points * 3.0)
+    assert guard.rejection(replace(annotated_face, result=far)) == "camera scale"
+    nan = replace(r, v_hat=np.full_like(r.v_hat, np.nan))
+    assert guard.rejection(replace(annotated_face, result=nan)) == "not finite"
+    guard.reset()  # no history: only the absolute tests remain
+    assert guard.rejection(replace(annotated_face, result=worse)) is None
+    assert guard.rejection(replace(annotated_face, result=exploded)) == "mesh outside the face box"
+
+
+class _FixedDetector:
+    """Finds the same face (given landmarks) in every image."""
+
+    def __init__(self, landmarks):
+        self.landmarks = np.asarray(landmarks, dtype=float)
+
+    def detect(self, image):
+        return [Detection(tuple(landmarks_box(self.landmarks)), self.landmarks, "ibug68", 1.0)]
+
+
+class _RejectingGuard(WarmStartGuard):
+    def rejection(self, face):
+        return "test"
+
+
+def test_rejected_warm_start_is_refitted_cold(annotated_face, model):
+    frame = np.zeros((1024, 1280, 3), dtype=np.uint8)
+    det = _FixedDetector(annotated_face.landmarks)
+    opts = FitOptions()
+    cold = fit_image(frame, det, model=model, options=opts).faces[0].result
+    prev = annotated_face.result
+    fit, warm, reason = fit_tracked_frame(frame, det, model, opts, prev, _RejectingGuard())
+    assert (warm, reason) == (False, "test")
+    np.testing.assert_allclose(fit.faces[0].result.animation, cold.animation)
+    np.testing.assert_allclose(fit.faces[0].result.camera.P, cold.camera.P)
+    fit, warm, reason = fit_tracked_frame(frame, det, model, opts, prev, WarmStartGuard())
+    assert (warm, reason) == (True, None)
+    fit, warm, reason = fit_tracked_frame(frame, det, model, opts, None, WarmStartGuard())
+    assert (warm, reason) == (False, None)  # nothing to start from: cold, not a rejection
+
+
+def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face):
+    r = annotated_face.result
+    start = warm_start_point(r)
+    assert start.camera is None
+    np.testing.assert_array_equal(start.shape, np.zeros_like(r.shape))
+    np.testing.assert_allclose(start.animation, (1.0 - WARM_START_LEAK) * r.animation)
+    np.testing.assert_array_equal(warm_start_point(r, 1.0).animation, np.zeros_like(r.animation))
+
+
+def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
+    """The same landmarks 30 times with the shape fixed (a static video once settled): the leaky
+    warm start with the camera re-estimated settles near the cold fit (a fixed point), instead
+    of continuing the early-stopped descent frame after frame."""
+    lm, shape = annotated_face.landmarks, annotated_face.result.shape
+    cold = fit_landmarks(lm, model=model, image_size=(1280, 1024), fixed_shape=shape)
+    prev, pitches, norms = cold, [], []
+    for _ in range(30):
+        prev = fit_landmarks(lm, model=model, image_size=(1280, 1024), initial=warm_start_point(prev),
+                             fixed_shape=shape)
+        pitches.append(prev.pose_dict()["pitch"])
+        norms.append(np.linalg.norm(prev.animation))
+    assert abs(pitches[-1] - cold.pose_dict()["pitch"]) < POSE_TOLERANCE_DEG
+    assert abs(pitches[-1] - pitches[-10]) < 0.1  # settled, not still walking
+    assert abs(norms[-1] - norms[-10]) < 0.03 * norms[-1]
