@@ -243,3 +243,32 @@ def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
     assert abs(pitches[-1] - cold.pose_dict()["pitch"]) < POSE_TOLERANCE_DEG
     assert abs(pitches[-1] - pitches[-10]) < 0.1  # settled, not still walking
     assert abs(norms[-1] - norms[-10]) < 0.03 * norms[-1]
+
+
+@pytest.mark.slow
+def test_cli_track_no_warm_start(shared_dir, tmp_path):
+    pytest.importorskip("dlib")
+    import json
+
+    import typer
+    from typer.testing import CliRunner
+
+    from candidefit.cli_photo import track
+
+    app = typer.Typer(pretty_exceptions_enable=False)
+    app.command()(track)
+    app.command()(lambda: None)  # a second command, so that "track" is a subcommand
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    img = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    clip = write_video([np.roll(img, 2 * k, axis=1) for k in range(4)], tmp_path / "clip.avi")
+    for flag, warm in (("--warm-start", 3), ("--no-warm-start", 0)):
+        r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / flag), "--json", "--no-video", flag])
+        assert r.exit_code == 0, r.output
+        summary = json.loads(r.stdout)
+        assert summary["frames"] == summary["frames_with_face"] == 4
+        assert summary["frames_warm_started"] == warm and summary["warm_start_rejected"] == 0
+        import csv
+
+        with open(tmp_path / flag / "clip_track.csv", newline="") as fh:
+            col = [row["warm_start"] for row in csv.DictReader(fh)]
+        assert col == ["False"] + ["True" if warm else "False"] * 3

@@ -41,6 +41,7 @@ FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pi
 ContourOpt = typer.Option("dynamic", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
 UpsampleOpt = typer.Option(None, "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).")
 CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
+MinScoreOpt = typer.Option(None, "--min-score", help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); lower ones are ignored, also by --all-faces.", show_default=False)
 
 
 def _error(message) -> None:
@@ -83,14 +84,15 @@ def _face_line(k: int, face) -> str:
     r = face.result
     p = pose_of(r)
     ypr = "/".join("nan" if p[k_] is None else f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll"))
-    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  yaw/pitch/roll {ypr} deg  "
+    score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
+    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}yaw/pitch/roll {ypr} deg  "
             f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
 
 
 def fit(
     images: Optional[List[Path]] = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE arguments; nothing is written in the --image/--image-size form without -o)."),
-    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face (default: the largest)."),
+    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1 of the best)."),
     landmarks: Optional[Path] = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) instead of detection."),
     image: Optional[Path] = typer.Option(None, "--image", help="The photo the --landmarks belong to (for its size and the overlay)."),
     image_size: Optional[Tuple[int, int]] = typer.Option(None, "--image-size", help="Image width and height in pixels, when there is no photo.", show_default=False),
@@ -104,6 +106,7 @@ def fit(
     contour: str = ContourOpt,
     upsample: Optional[int] = UpsampleOpt,
     cnn: bool = CnnOpt,
+    min_score: Optional[float] = MinScoreOpt,
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -147,9 +150,10 @@ def fit(
 
                 detector = DlibDetector(upsample=upsample, cnn=cnn)
             res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
-                            model=m, options=options, image_size=image_size)
+                            model=m, options=options, image_size=image_size, min_score=min_score)
             if not res.faces:
-                raise InputError("no face found (try --upsample 2 or --cnn)", path)
+                low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
+                raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
             entry = write_outputs(res, out_dir, model=m) if out_dir is not None else res.to_dict()
             n_ok += 1
             if not json_out:
@@ -178,6 +182,7 @@ def track(
     smooth: Optional[float] = typer.Option(None, "--smooth", help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none)."),
     settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape is then shared by all later frames."),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
+    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). --no-warm-start fits every frame cold."),
     video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Stop after this many frames."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar with frames per second on stderr."),
@@ -190,6 +195,7 @@ def track(
     contour: str = ContourOpt,
     upsample: Optional[int] = UpsampleOpt,
     cnn: bool = CnnOpt,
+    min_score: Optional[float] = MinScoreOpt,
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -209,8 +215,8 @@ def track(
         entry: dict = {"video": str(video)}
         try:
             res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
-                              share_shape=share_shape, smooth=smooth, write_video=video_out,
-                              progress=progress and not json_out, max_frames=max_frames)
+                              share_shape=share_shape, warm_start=warm_start, smooth=smooth, write_video=video_out,
+                              progress=progress and not json_out, max_frames=max_frames, min_score=min_score)
             entry.update(res.summary())
             for w in res.warnings:
                 typer.echo(f"candidefit: warning: {w}", err=True)

@@ -20,6 +20,7 @@ single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found
 from __future__ import annotations
 
 import importlib.util
+import math
 import time
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
@@ -35,6 +36,9 @@ __all__ = [
     "LandmarkDetector",
     "DlibDetector",
     "largest_detection",
+    "select_faces",
+    "MIN_SCORE_DEFAULT",
+    "SCORE_MARGIN",
     "select_by_overlap",
     "box_iou",
     "landmarks_box",
@@ -51,6 +55,19 @@ AUTO_SMALL_IMAGE_SIDE = 1280
 #: Boxes from different scans overlapping more than this (intersection over union) are
 #: taken to be the same face; the higher-scoring one is kept.
 NMS_IOU = 0.3
+
+#: Detections scoring below this are not faces (``--min-score``). Measured with the HOG
+#: detector at the default upsampling (levels 0 and 1 merged): the real faces of
+#: ``../shared/images`` score 0.072 (Einstein, tilted), 0.934, 1.63, 1.63 and 2.42; non-faces
+#: detected in other photos scored 0.02 (a car seat) and 0.12 (a round emblem). No threshold
+#: separates the emblem from Einstein; 0.05 drops the car seat and keeps every real face
+#: (docs/estimator.md, "Which face").
+MIN_SCORE_DEFAULT = 0.05
+
+#: The default pick is the largest detection scoring within this of the best score. Two real
+#: faces of one photo differed by 0.86 (einstein.jpg); a non-face beside a face scored 1.41
+#: (the emblem) and 1.93 (a blurred, enlarged, low-contrast copy of a face) lower.
+SCORE_MARGIN = 1.0
 
 _PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"
 _CNN_FILE = "mmod_human_face_detector.dat"
@@ -156,6 +173,41 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
     if not detections:
         return None
     return max(detections, key=lambda d: d.area)
+
+
+def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
+                 all_faces: bool = False, score_margin: float = SCORE_MARGIN) -> list[Detection]:
+    """The faces to fit, by the detector's evidence (score) and size.
+
+    Detections scoring below ``min_score`` are dropped. Of the rest, the default pick is the
+    largest box among those scoring at least ``best score − score_margin``: size decides
+    between faces of similar evidence, the score overrules size when a larger box has much
+    weaker evidence (a face-like emblem beside a face).
+
+    Parameters
+    ----------
+    detections : sequence of Detection
+    min_score : float
+        Lowest detector score accepted (:data:`MIN_SCORE_DEFAULT`).
+    all_faces : bool
+        Return every detection at or above ``min_score`` (the pick first, then largest first);
+        default only the pick.
+    score_margin : float
+        :data:`SCORE_MARGIN`.
+
+    Returns
+    -------
+    list of Detection
+        Empty if no detection reaches ``min_score``.
+    """
+    if not math.isfinite(min_score):
+        raise InputError(f"--min-score must be a finite number, got {min_score}")
+    kept = sorted((d for d in detections if d.confidence >= min_score), key=lambda d: -d.area)
+    if not kept:
+        return []
+    best = max(d.confidence for d in kept)
+    pick = next(d for d in kept if d.confidence >= best - score_margin)  # the largest such
+    return [pick] + [d for d in kept if d is not pick] if all_faces else [pick]
 
 
 def select_by_overlap(

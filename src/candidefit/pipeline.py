@@ -124,9 +124,10 @@ class ImageFit:
     image_size : (int, int)
         ``(width, height)``.
     faces : tuple of FaceFit
-        Largest face first.
+        The picked face first (:func:`candidefit.detect.select_faces`), then largest first.
     n_detected : int
-        Faces the detector found (more than ``len(faces)`` unless all faces were asked for).
+        Faces the detector found, including those below the minimum score (more than
+        ``len(faces)`` unless all faces were asked for and all reached the minimum score).
     timing : dict
         Seconds: ``read`` (image file), ``detection`` (all faces), ``fit`` (all faces), ``total``.
     """
@@ -193,6 +194,7 @@ def fit_image(
     image_size: tuple[int, int] | None = None,
     initial: FitResult | None = None,
     fixed_shape: np.ndarray | None = None,
+    min_score: float | None = None,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -210,7 +212,8 @@ def fit_image(
     scheme : str or LandmarkScheme
         Scheme of ``landmarks`` (the detector's own scheme is used for detections).
     all_faces : bool
-        Fit every detected face; default only the largest.
+        Fit every detected face scoring at least ``min_score``; default only the pick of
+        :func:`candidefit.detect.select_faces` (the largest face of comparable detector score).
     model : CandideModel, optional
     options : FitOptions, optional
         Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
@@ -220,6 +223,9 @@ def fit_image(
         Warm start of the (largest) face's fit, e.g. the previous video frame's result.
     fixed_shape : ndarray (14,), optional
         Hold the shape parameters at these values (see :func:`candidefit.fitting.fit_landmarks`).
+    min_score : float, optional
+        Detections scoring below this are dropped (default
+        :data:`candidefit.detect.MIN_SCORE_DEFAULT`, ``--min-score``).
 
     Returns
     -------
@@ -270,11 +276,12 @@ def fit_image(
         if detector is None:
             raise InputError("no detector and no landmarks: give landmarks or install the detector")
         t = time.perf_counter()
+        from .detect import MIN_SCORE_DEFAULT, select_faces
+
         dets = list(detector.detect(img))
         timing["detection"] = time.perf_counter() - t
         n_detected = len(dets)
-        dets.sort(key=lambda d: -d.area)  # largest first, whatever the backend does
-        chosen = dets if all_faces else dets[:1]
+        chosen = select_faces(dets, MIN_SCORE_DEFAULT if min_score is None else min_score, all_faces)
         det_timing = getattr(detector, "last_timing", None) or {}
         if det_timing.get("landmarks") is not None:  # the backend timed its two stages
             timing["detection"], timing["landmarks"] = det_timing["detection"], det_timing["landmarks"]
@@ -590,7 +597,8 @@ def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
 def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       previous: FitResult | None, guard: WarmStartGuard | None,
                       fixed_shape: np.ndarray | None = None,
-                      leak: float = WARM_START_LEAK) -> tuple[ImageFit, bool, str | None]:
+                      leak: float = WARM_START_LEAK,
+                      min_score: float | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
 
     Parameters
@@ -606,6 +614,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     fixed_shape : ndarray (14,), optional
     leak : float
         See :func:`warm_start_point`.
+    min_score : float, optional
+        As for :func:`fit_image`.
 
     Returns
     -------
@@ -616,7 +626,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
         The guard's reason when a warm start was rejected (the frame was then fitted cold).
     """
     start = warm_start_point(previous, leak) if previous is not None else None
-    fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape)
+    fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
+                    min_score=min_score)
     if not fit.faces:
         return fit, False, None
     if start is None:
@@ -763,6 +774,7 @@ def track_video(
     progress: bool = False,
     max_frames: int | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
+    min_score: float | None = None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -800,6 +812,10 @@ def track_video(
         Show a progress bar with frames per second on stderr (rich).
     max_frames : int, optional
         Stop after this many frames.
+    on_frame : callable, optional
+        Called as ``on_frame(index, face)`` after every frame (``face`` None without a face).
+    min_score : float, optional
+        Lowest detector score of a face (:func:`fit_image`).
 
     Returns
     -------
@@ -848,7 +864,8 @@ def track_video(
                 if max_frames is not None and index >= max_frames:
                     break
                 fit, warm, reason = fit_tracked_frame(frame, detector, model, opts,
-                                                      previous if warm_start else None, guard, fixed_shape)
+                                                      previous if warm_start else None, guard, fixed_shape,
+                                                      min_score=min_score)
                 face = fit.faces[0] if fit.faces else None
                 previous = face.result if face is not None else None
                 if reason is not None:
