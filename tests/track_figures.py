@@ -1,0 +1,74 @@
+"""The figures of docs/tracking.md: warm-started tracking against cold per-frame fits on the
+known-motion videos of tests/test_tracking.py, with the warm start as it was (the previous
+frame's camera and parameters, unchecked) and as it is (camera re-estimated, leaky actions,
+guard).
+
+    .venv/bin/python tests/track_figures.py
+
+Prints, per video, the largest |Δyaw|, |Δpitch|, |Δroll| (degrees) over the 40 frames and the
+number of warm starts the guard rejected. Not a test (pytest collects ``test_*.py`` only).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import candidefit.pipeline as pipeline  # noqa: E402
+from candidefit.detect import DlibDetector  # noqa: E402
+from candidefit.model import load_model  # noqa: E402
+from test_tracking import MOTIONS, PHOTOS, WIDTH, CachingDetector, motion_frames, write_video  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+def _poses(res) -> np.ndarray:
+    return np.array([[r["yaw_deg"], r["pitch_deg"], r["roll_deg"]] for r in res.rows], dtype=float)
+
+
+def _track_as_before(video, detector, out, model):
+    """track_video with the previous warm start: the previous FitResult itself, no guard."""
+    new_point, new_guard = pipeline.warm_start_point, pipeline.WarmStartGuard
+    pipeline.warm_start_point = lambda previous, leak=0.0: previous
+
+    class _Accept(new_guard):
+        def rejection(self, face):
+            return None
+
+    pipeline.WarmStartGuard = _Accept
+    try:
+        return pipeline.track_video(video, detector, out, model=model, write_video=False)
+    finally:
+        pipeline.warm_start_point, pipeline.WarmStartGuard = new_point, new_guard
+
+
+def main() -> None:
+    model = load_model()
+    detector = CachingDetector(DlibDetector(upsample=0))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        print("video | before: max |dyaw| |dpitch| |droll| | after: max |dyaw| |dpitch| |droll| | rejected")
+        for photo in PHOTOS:
+            img = cv2.imread(str(SHARED / "images" / photo))
+            img = cv2.resize(img, (WIDTH, round(img.shape[0] * WIDTH / img.shape[1])), interpolation=cv2.INTER_AREA)
+            box = detector.detect(img)[0].box
+            centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
+            for motion in MOTIONS:
+                video = write_video(motion_frames(img, centre, motion), tmp / f"{Path(photo).stem}_{motion}.avi")
+                cold = _poses(pipeline.track_video(video, detector, tmp, model=model, write_video=False,
+                                                   warm_start=False))
+                before = np.abs(_poses(_track_as_before(video, detector, tmp, model)) - cold).max(axis=0)
+                res = pipeline.track_video(video, detector, tmp, model=model, write_video=False)
+                after = np.abs(_poses(res) - cold).max(axis=0)
+                print(f"{Path(photo).stem} {motion} | " + " ".join(f"{v:.2f}" for v in before) + " | "
+                      + " ".join(f"{v:.2f}" for v in after) + f" | {len(res.warm_start_rejected)}")
+
+
+if __name__ == "__main__":
+    main()
