@@ -18,6 +18,8 @@ from candidefit.detect import (
     select_faces,
 )
 from candidefit.errors import InputError
+from candidefit.landmarks import read_landmarks
+from candidefit.pipeline import fit_image
 
 
 def _det(x0: float, size: float, score: float) -> Detection:
@@ -53,17 +55,13 @@ def test_score_overrules_size_only_for_much_weaker_evidence():
 
 # --------------------------------------------------------------------------- with dlib
 
-cv2 = pytest.importorskip("cv2")
-
-from candidefit.landmarks import read_landmarks  # noqa: E402
-from candidefit.pipeline import fit_image  # noqa: E402
-
 #: Faces in each shared photo (einstein.jpg: Einstein at the lectern and a seated man).
 REAL_FACES = {"einstein.jpg": 2, "image_0010.png": 1, "obama.jpg": 1, "biden.jpg": 1}
 
 
 @pytest.fixture(scope="module")
 def detector():
+    pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     from candidefit.detect import DlibDetector
 
@@ -72,6 +70,8 @@ def detector():
 
 @pytest.mark.slow
 def test_every_real_face_is_found_with_the_default_threshold(shared_dir, detector, model):
+    import cv2
+
     for name, n in REAL_FACES.items():
         img = cv2.imread(str(shared_dir / "images" / name))
         dets = detector.detect(img)
@@ -90,6 +90,7 @@ def compose_decoy(shared_dir) -> tuple[np.ndarray, tuple[float, float, float, fl
     obama.jpg's head enlarged to 300 px, blurred (σ = 14 px) and at half contrast -- face-like
     enough for dlib to detect (score ~0.2, box ~220 px), far weaker than the face (~2.2).
     Returns the image and the real face's region."""
+    cv2 = pytest.importorskip("cv2")
     canvas = np.full((420, 720, 3), 128, np.uint8)
     real = cv2.imread(str(shared_dir / "images" / "image_0010.png"))[120:560, 520:930]
     canvas[130:291, 540:690] = cv2.resize(real, (150, 161), interpolation=cv2.INTER_AREA)
@@ -123,6 +124,7 @@ def test_default_pick_is_the_real_face_not_the_larger_decoy(shared_dir, detector
 
 @pytest.mark.slow
 def test_cli_fit_prints_and_stores_the_detector_score(shared_dir, tmp_path):
+    cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     import typer
     from typer.testing import CliRunner

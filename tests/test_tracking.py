@@ -10,13 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-cv2 = pytest.importorskip("cv2")
-
-from candidefit.cameras import rotation_from_euler  # noqa: E402
-from candidefit.detect import Detection, landmarks_box  # noqa: E402
-from candidefit.fitting import FitOptions, fit_landmarks  # noqa: E402
-from candidefit.landmarks import read_landmarks  # noqa: E402
-from candidefit.pipeline import (  # noqa: E402
+from candidefit.cameras import rotation_from_euler
+from candidefit.detect import Detection, landmarks_box
+from candidefit.fitting import FitOptions, fit_landmarks
+from candidefit.landmarks import read_landmarks
+from candidefit.pipeline import (
     WARM_START_LEAK,
     FaceFit,
     WarmStartGuard,
@@ -43,6 +41,7 @@ def motion_frames(image: np.ndarray, centre: tuple[float, float], motion: str, n
     """``n`` frames of ``image`` moved by a known 2D motion about the face centre ``centre``:
     ``roll`` (rotation ±15°, one sine period), ``shift`` (2 px per frame to the right),
     ``scale`` (1.0 to 1.3) or ``static``."""
+    cv2 = pytest.importorskip("cv2")
     h, w = image.shape[:2]
     frames = []
     for k in range(n):
@@ -60,6 +59,7 @@ def motion_frames(image: np.ndarray, centre: tuple[float, float], motion: str, n
 
 def write_video(frames: list, path: Path) -> Path:
     """Motion-JPEG AVI at 10 frames/s."""
+    cv2 = pytest.importorskip("cv2")
     h, w = frames[0].shape[:2]
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
     for f in frames:
@@ -88,6 +88,7 @@ def tracked(shared_dir, model, tmp_path_factory):
     """Every (photo, motion) video tracked warm (the default) and cold (``warm_start=False``):
     ``{(photo, motion): (warm TrackResult, cold TrackResult, per-frame projected vertices of
     the warm fit, face size in px, frame size)}``."""
+    cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     from candidefit.detect import DlibDetector
 
@@ -247,6 +248,7 @@ def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
 
 @pytest.mark.slow
 def test_cli_track_no_warm_start(shared_dir, tmp_path):
+    cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     import json
 
