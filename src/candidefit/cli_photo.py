@@ -287,7 +287,7 @@ def demo(
         path = folder / name
         try:
             t = time.perf_counter()
-            res = fit_image(path, detector, model=m, options=options)  # the largest face
+            res = fit_image(path, detector, model=m, options=options)  # the default pick
             if not res.faces:
                 raise InputError("no face found", path)
             entry = write_outputs(res, output, model=m)

@@ -192,7 +192,7 @@ def fit_image(
     model: CandideModel | None = None,
     options: FitOptions | None = None,
     image_size: tuple[int, int] | None = None,
-    initial: FitResult | None = None,
+    initial: FitResult | WarmStart | None = None,
     fixed_shape: np.ndarray | None = None,
     min_score: float | None = None,
     **fit_kwargs,
@@ -219,8 +219,9 @@ def fit_image(
         Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
     image_size : (int, int), optional
         ``(width, height)`` when ``image`` is None.
-    initial : FitResult, optional
-        Warm start of the (largest) face's fit, e.g. the previous video frame's result.
+    initial : FitResult or WarmStart, optional
+        Warm start of the first face's fit, e.g. :func:`warm_start_point` of the previous video
+        frame's result.
     fixed_shape : ndarray (14,), optional
         Hold the shape parameters at these values (see :func:`candidefit.fitting.fit_landmarks`).
     min_score : float, optional
