@@ -274,3 +274,28 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
         with open(tmp_path / flag / "clip_track.csv", newline="") as fh:
             col = [row["warm_start"] for row in csv.DictReader(fh)]
         assert col == ["False"] + ["True" if warm else "False"] * 3
+
+
+def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model, tmp_path, monkeypatch):
+    """A guard that rejects frame 2's warm start: that frame is fitted cold, its row says so,
+    and the summary and the warnings count it."""
+    pytest.importorskip("cv2")
+    import candidefit.pipeline as pipeline
+
+    calls = []
+
+    class _RejectSecond(WarmStartGuard):
+        def rejection(self, face):
+            calls.append(1)
+            return "fit error" if len(calls) == 2 else None
+
+    monkeypatch.setattr(pipeline, "WarmStartGuard", _RejectSecond)
+    frames = [np.zeros((1024, 1280, 3), np.uint8) + k for k in range(4)]
+    clip = write_video(frames, tmp_path / "clip.avi")
+    res = track_video(clip, _FixedDetector(annotated_face.landmarks), tmp_path / "out", model=model,
+                      write_video=False)
+    assert [r["warm_start"] for r in res.rows] == [False, True, False, True]
+    assert res.warm_start_rejected == [(2, "fit error")]
+    s = res.summary()
+    assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [2])
+    assert any("warm start rejected on 1 of 4 frames (fit error)" in w for w in res.warnings)
