@@ -498,16 +498,14 @@ def _feature_radius(points: np.ndarray) -> float:
 
 
 def camera_scale(result: FitResult) -> float | None:
-    """Pixels per model unit at the face: ``f / t_z`` of the pose camera, ``scale`` of a weak one.
+    """Pixels per model unit at the face, ``f / t_z`` of the (pinhole) pose camera.
 
     None when the fit has no pose camera or the face is not in front of the camera.
     """
-    cam = result.pose_camera if result.pose_camera is not None else result.camera
-    t = np.asarray(getattr(cam, "t", ()), dtype=float).ravel()
-    if t.size == 3:
-        return float(cam.focal_length / t[2]) if t[2] > 0 and math.isfinite(t[2]) else None
-    scale = getattr(cam, "scale", None)
-    return float(scale) if scale is not None and math.isfinite(scale) and scale > 0 else None
+    cam = result.pose_camera
+    if cam is None or not (math.isfinite(cam.t[2]) and cam.t[2] > 0):
+        return None
+    return float(cam.focal_length / cam.t[2])
 
 
 class WarmStartGuard:
