@@ -15,6 +15,10 @@ sample the scale pyramid at different scales, so their union finds faces (>= ~40
 single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found at upsampling
 0 and 2 but not at 1. Only if nothing is found and the image is small (longer side <=
 :data:`AUTO_SMALL_IMAGE_SIDE`) is a third scan at upsampling 2 run (faces down to ~20 px).
+
+Which detections are fitted is decided by :func:`select_faces`: the detector's score against
+:data:`MIN_SCORE_DEFAULT`, then size among the detections of comparable score
+(:data:`SCORE_MARGIN`); the measurements behind both are in docs/tracking.md.
 """
 
 from __future__ import annotations
