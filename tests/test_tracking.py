@@ -299,3 +299,69 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     s = res.summary()
     assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [2])
     assert any("warm start rejected on 1 of 4 frames (fit error)" in w for w in res.warnings)
+
+
+class _SequenceDetector:
+    """Finds, in the k-th image it is given, the k-th set of landmarks."""
+
+    def __init__(self, landmarks_seq):
+        self.seq = list(landmarks_seq)
+        self.k = 0
+
+    def detect(self, image):
+        lm = self.seq[self.k]
+        self.k += 1
+        return [Detection(tuple(landmarks_box(lm)), lm, "ibug68", 1.0)]
+
+
+def _track_landmarks(seq, model, image_size, old_warm_start=False):
+    """The tracking loop of track_video on given landmarks (fit_tracked_frame, shape fixed after
+    10 frames); ``old_warm_start``: the previous result itself as the start, unchecked.
+    Returns per-frame (yaw, pitch, roll, largest vertex distance from the landmarks' centroid)
+    and the guard's rejections."""
+    det = _SequenceDetector(seq)
+    frame = np.zeros((image_size[1], image_size[0], 3), np.uint8)
+    guard, prev, shapes, fixed, out, rejected = WarmStartGuard(), None, [], None, [], 0
+    for lm in seq:
+        if old_warm_start:
+            fit = fit_image(frame, det, model=model, initial=prev, fixed_shape=fixed)
+        else:
+            fit, _, reason = fit_tracked_frame(frame, det, model, FitOptions(), prev, guard, fixed)
+            rejected += reason is not None
+            guard.record(fit.faces[0])
+        prev = fit.faces[0].result
+        if fixed is None:
+            shapes.append(prev.shape)
+            if len(shapes) >= 10:
+                fixed = np.median(shapes, axis=0)
+        p = prev.pose_dict()
+        reach = np.abs(prev.projected_vertices() - lm.mean(axis=0)).max()
+        out.append([p["yaw"], p["pitch"], p["roll"], reach])
+    return np.array(out), rejected
+
+
+def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
+    """einstein.pts turned 1° per frame for 40 frames, 1 px of seeded noise: the former warm
+    start (previous camera and parameters) drifted by 11° of pitch and its mesh grew to 6 times
+    the cold fits' extent; now every frame stays within 3° of the cold fit."""
+    lm0 = read_landmarks(shared_dir / "images" / "einstein.pts")
+    c = lm0.mean(axis=0)
+    rng = np.random.default_rng(0)
+    seq = []
+    for k in range(N_FRAMES):
+        a = np.radians(float(k))
+        R = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+        seq.append((lm0 - c) @ R.T + c + rng.standard_normal(lm0.shape))
+    size = (817, 1024)
+    cold = [fit_landmarks(lm, model=model, image_size=size) for lm in seq[:10]]
+    fixed = np.median([r.shape for r in cold], axis=0)
+    cold += [fit_landmarks(lm, model=model, image_size=size, fixed_shape=fixed) for lm in seq[10:]]
+    C = np.array([[*(r.pose_dict()[k] for k in ("yaw", "pitch", "roll")),
+                   np.abs(r.projected_vertices() - lm.mean(axis=0)).max()] for r, lm in zip(cold, seq)])
+    new, rejected = _track_landmarks(seq, model, size)
+    assert np.abs(new[:, :3] - C[:, :3]).max() <= POSE_TOLERANCE_DEG
+    assert new[:, 3].max() <= 1.2 * C[:, 3].max()
+    assert rejected == 0
+    old, _ = _track_landmarks(seq, model, size, old_warm_start=True)
+    assert np.abs(old[:, :3] - C[:, :3]).max() > 2 * POSE_TOLERANCE_DEG  # the test can see a drift
+    assert old[:, 3].max() > 3 * C[:, 3].max()
