@@ -3,10 +3,13 @@ known-motion videos of tests/test_tracking.py, with the warm start as it was (th
 frame's camera and parameters, unchecked) and as it is (camera re-estimated, leaky actions,
 guard).
 
-    .venv/bin/python tests/track_figures.py
+    .venv/bin/python tests/track_figures.py          # the 8 videos, 480 px wide
+    .venv/bin/python tests/track_figures.py --full   # full resolution, roll 1° per frame to 39°
 
-Prints, per video, the largest |Δyaw|, |Δpitch|, |Δroll| (degrees) over the 40 frames and the
-number of warm starts the guard rejected. Not a test (pytest collects ``test_*.py`` only).
+Prints, per video, the largest |Δyaw|, |Δpitch|, |Δroll| (degrees) over the 40 frames, the
+number of warm starts the guard rejected and, with ``--full``, how far the mesh reached (the
+largest distance of a projected vertex outside the image, px). Not a test (pytest collects
+``test_*.py`` only).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ def _poses(res) -> np.ndarray:
     return np.array([[r["yaw_deg"], r["pitch_deg"], r["roll_deg"]] for r in res.rows], dtype=float)
 
 
-def _track_as_before(video, detector, out, model):
+def _track_as_before(video, detector, out, model, **kwargs):
     """track_video with the previous warm start: the previous FitResult itself, no guard."""
     new_point, new_guard = pipeline.warm_start_point, pipeline.WarmStartGuard
     pipeline.warm_start_point = lambda previous, leak=0.0: previous
@@ -43,12 +46,50 @@ def _track_as_before(video, detector, out, model):
 
     pipeline.WarmStartGuard = _Accept
     try:
-        return pipeline.track_video(video, detector, out, model=model, write_video=False)
+        return pipeline.track_video(video, detector, out, model=model, write_video=False, **kwargs)
     finally:
         pipeline.warm_start_point, pipeline.WarmStartGuard = new_point, new_guard
 
 
+def _outside(vertices: list, size: tuple[int, int]) -> float:
+    """Largest distance of a projected vertex outside the image (0 if all are inside), px."""
+    v = np.array(vertices)
+    return float(max(0.0, -v[..., 0].min(), v[..., 0].max() - size[0], -v[..., 1].min(), v[..., 1].max() - size[1]))
+
+
+def full_resolution() -> None:
+    """image_0010.png, obama.jpg, biden.jpg at full size, rotated 1° per frame about the face."""
+    model = load_model()
+    detector = CachingDetector(DlibDetector(upsample=0))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        print("video | before: max |dyaw| |dpitch| |droll|, mesh outside px | after: ... | rejected")
+        for photo in ("image_0010.png", "obama.jpg", "biden.jpg"):
+            img = cv2.imread(str(SHARED / "images" / photo))
+            box = detector.detect(img)[0].box
+            centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
+            frames = [cv2.warpAffine(img, cv2.getRotationMatrix2D(centre, float(k), 1.0),
+                                     (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
+                      for k in range(40)]
+            video = write_video(frames, tmp / f"{Path(photo).stem}_roll1.avi")
+            size = (img.shape[1], img.shape[0])
+            cold = _poses(pipeline.track_video(video, detector, tmp, model=model, write_video=False,
+                                               warm_start=False))
+            seen: list = []
+            keep = lambda k, face: seen.append(face.result.projected_vertices())  # noqa: E731
+            before = _poses(_track_as_before(video, detector, tmp, model, on_frame=keep))
+            out_before, seen = _outside(seen, size), []
+            res = pipeline.track_video(video, detector, tmp, model=model, write_video=False, on_frame=keep)
+            after, out_after = _poses(res), _outside(seen, size)
+            db, da = np.abs(before - cold).max(axis=0), np.abs(after - cold).max(axis=0)
+            print(f"{Path(photo).stem} | " + " ".join(f"{v:.2f}" for v in db) + f", {out_before:.0f} | "
+                  + " ".join(f"{v:.2f}" for v in da) + f", {out_after:.0f} | {len(res.warm_start_rejected)}")
+
+
 def main() -> None:
+    if "--full" in sys.argv[1:]:
+        full_resolution()
+        return
     model = load_model()
     detector = CachingDetector(DlibDetector(upsample=0))
     with tempfile.TemporaryDirectory() as tmp:
