@@ -4,6 +4,7 @@ against the file's ``ir`` rows), the subsets and the skipping of bad rows."""
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -191,3 +192,116 @@ def test_no_usable_face_is_an_input_error(tmp_path):
         read_muct(path, warn=lambda m: None)
     with pytest.raises(InputError, match="cannot read"):
         read_muct(tmp_path / "nope.csv")
+
+
+# ------------------------------------------------------------------------------------------
+# candidefit evaluate --data muct
+# ------------------------------------------------------------------------------------------
+
+SMALL = ["i000qa-fn", "ir000qa-fn", "i000qb-fn", "i000ra-fn", "i000rb-fn",
+         "i002qa-mn", "ir002qa-mn", "i002qb-mn", "i002ra-mn", "i002rb-mn"]
+
+
+def _small_file(tmp_path, extra_rows=()):
+    """10 real MUCT rows (2 subjects x 2 sessions, cameras a and b, 2 mirrors), plus extras."""
+    if not MUCT.is_file():
+        pytest.skip(f"MUCT landmarks {MUCT} not found")
+    with MUCT.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    by = {r[0]: r for r in rows[1:]}
+    path = tmp_path / "small.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(rows[0])
+        w.writerows([by[n] for n in SMALL])
+        w.writerows(extra_rows)
+    return path, by
+
+
+def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
+    from candidefit.cli import app
+
+    _, by = _small_file(tmp_path)
+    path, _ = _small_file(tmp_path, [["i004qa-mn", "0"] + by["i004qa-mn"][2:-1] + ["x"]])
+    app(args=["evaluate", "--data", "muct", "--muct", str(path), "--jobs", "1", "--json"], standalone_mode=False)
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    warn = [ln for ln in cap.err.splitlines() if ln.startswith("candidefit: warning: ")]
+    assert len(warn) == 1 and f"{path}:12: skipping row (i004qa-mn)" in warn[0] and "y67 'x'" in warn[0]
+    assert d["faces"] == 10 and d["skipped"] == 1 and d["failed"] == 0 and d["fits"] == 90
+    assert set(d["variants"]) == {"A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda"}
+    for v, s in d["variants"].items():
+        for key in ("mse_px2", "mse_px2_median", "e_flip_mean", "e_flip_trial_fraction", "identity_icc",
+                    "rig_yaw_sd_deg", "mirror_yaw_deg_median"):
+            assert key in s, (v, key)
+        assert 0.5 < s["mse_px2"] < 60 and s["mse_px2_median"] <= s["mse_px2_p90"]
+        assert 0 <= s["e_flip_trial_fraction"] <= 1 and s["e_flip_mean"] >= 0
+        assert s["identity_icc"] is None or -1e-9 <= s["identity_icc"] <= 1 + 1e-9
+        assert 0 <= s["rig_yaw_sd_deg"] < 20
+        assert 0 <= s["mirror_yaw_deg_median"] < 5  # the same face mirrored: the same |yaw|
+    ours = d["variants"]["DLT-S-lambda"]
+    assert ours["e_flip_trial_fraction"] == 0.0 and ours["estimated_animation_units"] == 48
+    assert ours["identity_icc"] is not None
+    pp = d["paper_protocol"]
+    assert pp["faces"] == 2 and pp["face_names"] == ["i000qa-fn", "i002qa-mn"]
+    assert pp["variants"]["A6-WP"]["paper_mse_px2"] == 98.95 and pp["estimable"]["animation_units"] == 48
+    assert pp["reduction"]["paper_mse_reduction_pct"] == pytest.approx(90.48, abs=0.01)
+    assert set(d["cameras"]) == {"a", "b"} and d["frontal"]["faces"] == 4
+    assert d["targets"]["fold_free_all"]["met"] is True
+    assert d["targets"]["time_5000_faces_9_variants_jobs2"]["met"] is None  # not the full run
+    rig = d["consistency"]["DLT-S-lambda"]["rig"]["pairs"]["a-b"]
+    assert rig["shots"] == 4 and 5 < abs(rig["yaw_diff_mean_deg"]) < 60  # camera b is to the side
+
+
+def test_too_few_points_depends_on_the_variants(tmp_path, model):
+    """A face with 5 paired points can be fitted by a weak-perspective variant, not by DLT."""
+    from candidefit.evaluation import EvaluationConfig, run_evaluation
+
+    path, by = _small_file(tmp_path)
+    row = by["i004qa-mn"]
+    xy = np.array(row[2:], dtype=float).reshape(68, 2)
+    keep = [27, 29, 48, 54, 41]  # eye corners, mouth corners, nose base
+    xy[[k for k in range(68) if k not in keep]] = 0
+    with path.open("a", newline="") as fh:
+        csv.writer(fh).writerow(row[:2] + [f"{v:g}" for v in xy.ravel()])
+    warned = []
+    r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP",), subset="frontal"),
+                       model, warn=warned.append)
+    assert r.summary["faces"] == 5 and r.summary["skipped"] == 0 and warned == []
+    r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP", "DLT"), subset="frontal"),
+                       model, warn=warned.append)
+    assert r.summary["faces"] == 4 and r.summary["skipped"] == 1
+    assert len(warned) == 1 and "only 5 of the 47 points" in warned[0] and "at least 6" in warned[0]
+
+
+def test_muct_options_are_checked(tmp_path):
+    from candidefit.evaluation import EvaluationConfig
+
+    with pytest.raises(InputError, match="--muct"):
+        EvaluationConfig(data="muct", muct=tmp_path / "none.csv").validated()
+    with pytest.raises(InputError, match="--subset"):
+        EvaluationConfig(data="muct", subset="side").validated()
+    with pytest.raises(InputError, match="--faces"):
+        EvaluationConfig(data="muct", faces=0).validated()
+    with pytest.raises(InputError, match="muct68"):
+        EvaluationConfig(data="muct", landmarks="all").validated()
+    if MUCT.is_file():
+        c = EvaluationConfig(data="muct", muct=MUCT).validated()
+        assert c.landmarks == "muct68" and not c.sweeps
+
+
+def test_muct_report_files(tmp_path, model):
+    pytest.importorskip("matplotlib")
+    from candidefit.evaluation import EvaluationConfig, run_evaluation
+    from candidefit.report import write_report
+
+    path, _ = _small_file(tmp_path)
+    r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP", "DLT-S-lambda")), model)
+    written = write_report(r, tmp_path / "out")
+    assert {p.name for p in written} == {"distributions.png", "cameras.png", "consistency.png", "report.md",
+                                         "results.json", "records.csv"}
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "Paper protocol: 2 frontal faces" in md and "98.95" in md and "Rig consistency" in md
+    with (tmp_path / "out" / "records.csv").open() as fh:
+        rec = list(csv.DictReader(fh))
+    assert len(rec) == 20 and "yaw" in rec[0] and "shape" not in rec[0]

@@ -5,7 +5,10 @@ Prints the per-variant table (or, with ``--json``, one JSON object on stdout), s
 bar on stderr, and with ``-o DIR`` writes the Markdown report, plots, results.json and
 records.csv. On real data the table is printed per group of faces (``annotated``: the ``.pts``
 beside an image; ``dlib``: every detected face); warning lines (unreadable images skipped, the
-``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
+``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``.
+With ``--data muct`` the MUCT faces are fitted (``--muct FILE``, ``--subset``, ``--faces``);
+the printed tables are the paper's 104-face protocol beside the paper, every face, every camera,
+the consistency measures and the issue's targets; a skipped row is one warning line. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
 """
 
 from __future__ import annotations
@@ -59,8 +62,14 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
 
 
 def evaluate(
-    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth) or real (photos: .pts "
-                             "annotations and dlib-detected faces)."),
+    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth), real (photos: .pts "
+                             "annotations and dlib-detected faces) or muct (the paper's data set)."),
+    muct: Optional[Path] = typer.Option(None, "--muct", help="MUCT landmark CSV (default "
+                                        "../shared/muct/muct68.csv); with --data muct."),
+    subset: str = typer.Option("all", "--subset", help="MUCT faces: all (5,000) or frontal (camera a, "
+                               "not mirrored: 500)."),
+    faces: Optional[int] = typer.Option(None, "--faces", help="MUCT: only the first N faces of the subset "
+                                        "(ordered by subject, session, camera, mirror)."),
     images: Optional[Path] = typer.Option(None, "--images", help="Folder of real images, .pts annotations "
                                           "beside them where there are (default ../shared/images)."),
     trials: int = typer.Option(200, "--trials", help="Number of synthetic faces."),
@@ -99,7 +108,8 @@ def evaluate(
     config = EvaluationConfig(data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks,
                               lambda_t=lambda_t, lambda_c=lambda_c, variants=_parse_variants(variants),
                               jobs=jobs, images=images, sweeps=not no_sweeps,
-                              synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect).validated()
+                              synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect, muct=muct,
+                              subset=subset, faces=faces).validated()
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True) as bar:
         task = bar.add_task(f"{config.data}", total=None)
@@ -127,6 +137,9 @@ def evaluate(
     con = Console()
     if not con.is_terminal:
         con = Console(width=170)  # a pipe or file gets the whole table, unsquashed
+    if s["data"] == "muct":
+        _print_muct(con, s)
+        return
     groups = s.get("groups") or {None: s}
     for g, block in groups.items():
         block = {**s, **block}
@@ -149,3 +162,23 @@ def evaluate(
     if s["failed"]:
         con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
     con.print(f"{s['fits']} fits in {s['wall_time_s']:.1f} s")
+
+
+def _print_muct(con, s: dict) -> None:
+    """The MUCT tables: paper protocol beside the paper, all faces, per camera, targets."""
+    from rich.table import Table
+
+    from .report import muct_tables
+
+    for title, (headers, rows) in muct_tables(s).items():
+        t = Table(title=title)
+        for i, h in enumerate(headers):
+            t.add_column(h, justify="left" if i == 0 else "right")
+        for r in rows:
+            t.add_row(*r)
+        con.print(t)
+    if s["skipped"]:
+        con.print(f"[yellow]{s['skipped']} of {s['rows']} rows skipped[/yellow] (see the warnings)")
+    if s["failed"]:
+        con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
+    con.print(f"{s['fits']} fits of {s['faces']} faces in {s['wall_time_s']:.1f} s with {s['jobs']} job(s)")

@@ -35,6 +35,12 @@ face per image, named by the image file) and ``dlib`` (every face dlib detects i
 its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
 metric per group (``groups``) besides the pooled ``variants``.
 
+MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.muct`): every face of
+``../shared/muct/muct68.csv`` (or a subset), scheme ``muct68``, each face fitted with the
+pairs of its available points only (a per-face sub-scheme); the records also hold the pose and
+the parameters, and :func:`candidefit.muct_evaluation.summarise_muct` gives the summary (the
+paper's protocol, per camera, distributions, the consistency measures).
+
 Faces run in parallel over processes (``jobs``); face ``i``'s random stream is the ``i``-th
 child of ``SeedSequence(seed)`` and BLAS runs single-threaded in every worker (and in the
 calling process), so the results (all but the times) are identical for any ``jobs``.
@@ -90,7 +96,7 @@ LAMBDA_C_SWEEP_VARIANTS = ("DLT-S", "DLT-S-lambda")
 NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
 #: Variants drawn per face (the paper's Fig. 5).
 PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
-DATA_KINDS = ("synthetic", "real")
+DATA_KINDS = ("synthetic", "real", "muct")
 #: The groups of real faces, in report order.
 REAL_GROUPS = ("annotated", "dlib")
 #: File name endings taken to be images in ``--images``.
@@ -155,6 +161,12 @@ class EvaluationConfig:
     lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
     detect : bool
         Real data: add the ``dlib`` group (every face dlib detects in every image).
+    muct : Path, optional
+        MUCT data: the landmark CSV file (default :func:`candidefit.muct.default_muct_path`).
+    subset : {'all', 'frontal'}
+        MUCT data: every face, or camera ``a`` not mirrored.
+    faces : int, optional
+        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.muct.select_faces`).
     """
 
     data: str = "synthetic"
@@ -173,11 +185,16 @@ class EvaluationConfig:
     lambda_c_sweep: tuple[float, ...] = LAMBDA_C_SWEEP
     noise_sweep: tuple[float, ...] = NOISE_SWEEP
     detect: bool = True
+    muct: Path | None = None
+    subset: str = "all"
+    faces: int | None = None
 
     def validated(self) -> "EvaluationConfig":
         """Refuse nonsensical options with one :class:`InputError` line naming the option."""
         if self.data not in DATA_KINDS:
-            raise InputError(f"--data must be synthetic or real, got {self.data!r}")
+            raise InputError(f"--data must be synthetic, real or muct, got {self.data!r}")
+        if self.data == "muct":
+            return self._validated_muct()
         if not (isinstance(self.trials, (int, np.integer)) and self.trials >= 1):
             raise InputError(f"--trials must be a whole number >= 1, got {self.trials!r}")
         if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
@@ -215,9 +232,27 @@ class EvaluationConfig:
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
                        noise_px=float(self.noise_px))
 
+    def _validated_muct(self) -> "EvaluationConfig":
+        """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
+        from .muct import MUCT_SUBSETS, default_muct_path
+
+        if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
+            raise InputError(f"--data muct uses the muct68 scheme, got --landmarks {self.landmarks}")
+        if self.subset not in MUCT_SUBSETS:
+            raise InputError(f"--subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}")
+        if self.faces is not None and not (isinstance(self.faces, (int, np.integer)) and self.faces >= 1):
+            raise InputError(f"--faces must be a whole number >= 1, got {self.faces!r}")
+        muct = Path(self.muct) if self.muct is not None else default_muct_path()
+        if not muct.is_file():
+            raise InputError("--muct: no such file", muct)
+        checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
+        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
+                       images=None)
+
     def to_dict(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
         d["images"] = None if self.images is None else str(self.images)
+        d["muct"] = None if self.muct is None else str(self.muct)
         d["variants"] = list(self.variants)
         for k in ("lambda_t_sweep", "lambda_c_sweep", "noise_sweep"):
             d[k] = list(d[k])
@@ -230,7 +265,7 @@ def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
     out = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
-    if config.sweeps:
+    if config.sweeps and config.data != "muct":
         out += [FitConfig.make(v, lt, config.lambda_c, noise)
                 for v in LAMBDA_T_SWEEP_VARIANTS for lt in config.lambda_t_sweep]
         out += [FitConfig.make(v, config.lambda_t, lc, noise)
@@ -284,6 +319,14 @@ class FitRecord:
     neutral_vertex_mse: float | None = None
     shape_param_rmse: float | None = None
     animation_param_rmse: float | None = None
+    yaw: float | None = None
+    pitch: float | None = None
+    roll: float | None = None
+    shape: tuple[float, ...] | None = field(default=None, repr=False)
+    animation: tuple[float, ...] | None = field(default=None, repr=False)
+
+    #: Fields too long for a CSV cell (the parameter vectors).
+    VECTOR_FIELDS = ("shape", "animation")
 
     @property
     def config(self) -> FitConfig:
@@ -319,9 +362,22 @@ def similarity_align(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return s * Xc @ R.T + my
 
 
+def _params_of(res) -> dict:
+    """Pose (degrees) and parameters of a fit, NaN for the units it did not estimate."""
+    from .consistency import head_pose
+
+    yaw, pitch, roll = head_pose(res)
+    shape = np.full(res.shape.size, np.nan)
+    shape[list(res.estimated_shape)] = res.shape[list(res.estimated_shape)]
+    anim = np.full(res.animation.size, np.nan)
+    anim[list(res.estimated_animation)] = res.animation[list(res.estimated_animation)]
+    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
+            "animation": tuple(anim.tolist())}
+
+
 def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
-                        d_s=None, d_a=None, elapsed=None) -> FitRecord:
-    extra = {}
+                        d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
+    extra = _params_of(res) if with_params else {}
     if face is not None:
         used = model.used_vertices
         aligned = similarity_align(res.v_hat[used], face.v_true[used])
@@ -340,9 +396,10 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
 
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
-                  index: int, fit: Callable = fit_landmarks) -> list[FitRecord]:
+                  index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
     """Run every configuration on one face (a :class:`~candidefit.synthetic.SyntheticFace` or a
-    :class:`RealFace`); a fit that raises becomes a failed record with its error message."""
+    :class:`RealFace`); a fit that raises becomes a failed record with its error message.
+    ``with_params``: the records also hold the head pose and the parameters (MUCT)."""
     synthetic = not isinstance(face, RealFace)
     name = f"synthetic-{index:04d}" if synthetic else face.name
     group = "synthetic" if synthetic else face.group
@@ -362,7 +419,7 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
                       lambda_c=c.lambda_c, **kw)
             elapsed = time.perf_counter() - t0
             rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
-                                      d_s, d_a, elapsed)
+                                      d_s, d_a, elapsed, with_params)
         except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
             rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
@@ -472,7 +529,26 @@ def _run_task(task):
     kind, index, payload, scheme, syn_config, configs = task
     model = _WORKER["model"]
     face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
-    return index, evaluate_face(face, configs, model, scheme, index)
+    return index, evaluate_face(face, configs, model, scheme, index, with_params=kind == "muct")
+
+
+def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
+    """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
+    of the data: the file, the skipped rows and the paper-protocol faces among those run."""
+    from .muct import MUCT_IMAGE_SIZE, paper_protocol_faces, read_muct, select_faces
+
+    min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
+    data = read_muct(config.muct, scheme, min_pairs=min_pairs, warn=warn)
+    faces = select_faces(data.faces, config.subset, config.faces)
+    chosen = {f.name for f in faces}
+    protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
+    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera, f"{data.path}:{f.line}"),
+              f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
+    # faces with the same available points share one prepared setup: run them together
+    tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
+    info = {"path": str(data.path), "skipped": [str(s) for s in data.skipped], "protocol": protocol,
+            "rows": len(data.faces) + len(data.skipped)}
+    return tasks, info
 
 
 @dataclass(frozen=True, eq=False)
@@ -522,9 +598,12 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         if warn is not None:
             warn(msg)
 
+    muct_info = None
     if config.data == "synthetic":
         tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
+    elif config.data == "muct":
+        tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
     else:
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
         tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
@@ -551,10 +630,19 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                 if progress:
                     progress(len(results), total)
     records = tuple(r for i in sorted(results) for r in results[i])
-    summary = summarise(records, config, model)
+    if muct_info is not None:
+        from .muct_evaluation import summarise_muct
+
+        summary = summarise_muct(records, config, model, muct_info)
+    else:
+        summary = summarise(records, config, model)
     summary["warnings"] = warnings_
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
+    if muct_info is not None:
+        from .muct_evaluation import add_targets
+
+        add_targets(summary, records)
     return EvaluationResult(config, records, summary, wall)
 
 

@@ -40,6 +40,12 @@ __all__ = [
     "plot_per_face",
     "records_csv",
     "write_report",
+    "muct_tables",
+    "muct_markdown_report",
+    "plot_muct_distributions",
+    "plot_muct_cameras",
+    "plot_muct_consistency",
+    "write_muct_report",
 ]
 
 
@@ -293,7 +299,7 @@ def records_csv(records) -> str:
 
     from .evaluation import FitRecord
 
-    names = [f.name for f in fields(FitRecord)]
+    names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(names)
@@ -412,6 +418,8 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
     list of Path
         The files written.
     """
+    if result.summary.get("data") == "muct":
+        return write_muct_report(result, out_dir, command)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     s, recs = result.summary, result.records
@@ -428,6 +436,227 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
             written.append(fn(s, out / f"{name}.png"))
             plots[name] = f"{name}.png"
     written.append(atomic_write_text(out / "report.md", markdown_report(s, plots, command)))
+    from .result import _clean
+
+    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
+    return written
+
+
+# ------------------------------------------------------------------------------------------
+# MUCT (candidefit evaluate --data muct)
+# ------------------------------------------------------------------------------------------
+
+def _pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.3g}%"
+
+
+def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """The MUCT tables by title: the paper's protocol beside the paper, all faces (distribution
+    and consistency), the frontal faces, MSE and folded faces per camera, the targets."""
+    out = {}
+    pp = summary["paper_protocol"]
+    rows = []
+    for v, s in pp["variants"].items():
+        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["paper_mse_px2"]), _fmt(s["e_flip_mean"]),
+                     _fmt(s["paper_e_flip_mean"]), _pct(s["e_flip_trial_fraction"]),
+                     _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
+                     f"{s['failed']}/{pp['faces']}"])
+    est = pp["estimable"]
+    rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
+                 f"{est['shape_units']} (paper 12)", ""])
+    out[f"paper protocol: {pp['faces']} frontal faces (paper: 104)"] = (
+        ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
+    rows = []
+    for v, s in summary["variants"].items():
+        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]),
+                     _fmt(s["e_flip_mean"]), _fmt(s["e_flip_p90"]), _pct(s["e_flip_trial_fraction"]),
+                     _fmt(s["identity_icc"]), _fmt(s["identity_within_over_between"]),
+                     _fmt(s["rig_yaw_sd_deg"]), _fmt(s["rig_pitch_sd_deg"]),
+                     _fmt(s["mirror_yaw_deg_median"]), _fmt(s["time_ms_median"]), f"{s['failed']}/{s['faces']}"])
+    out[f"all {summary['faces']} faces ({summary['subset']})"] = (
+        ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
+         "rig yaw SD°", "rig pitch SD°", "mirror |Δyaw|° med", "ms/fit", "failed"], rows)
+    fr = summary["frontal"]
+    if fr["faces"] and fr["faces"] != summary["faces"]:
+        rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
+                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"]
+                for v, s in fr["variants"].items()]
+        out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
+            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
+    cams = summary["cameras"]
+    if cams:
+        heads = [f"{c} ({b['faces']})" for c, b in cams.items()]
+        rows = [[v] + [_fmt(cams[c]["variants"][v]["mse_px2"]) + " / " + _fmt(cams[c]["variants"][v]["mse_px2_median"])
+                       for c in cams] for v in summary["variants"]]
+        out["MSE px² per camera (mean / median; faces)"] = (["variant"] + heads, rows)
+        rows = [[v] + [_pct(cams[c]["variants"][v]["e_flip_trial_fraction"]) + " / "
+                       + _fmt(cams[c]["variants"][v]["e_flip_mean"]) for c in cams] for v in summary["variants"]]
+        out["faces folded per camera (fraction / mean e_flip)"] = (["variant"] + heads, rows)
+    tg = summary.get("targets") or {}
+    if tg:
+        rows = []
+        for k, t in tg.items():
+            val = t["value"]
+            val = ", ".join(f"{a} {_fmt(b)}" for a, b in val.items()) if isinstance(val, dict) else _fmt(val)
+            rows.append([k, val, str(t["bound"]), "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
+        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
+    return out
+
+
+def _muct_records(records, summary):
+    return {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
+
+
+def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
+    """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
+    plt = _plt()
+    per = _muct_records(records, summary)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
+        ax.boxplot(data, tick_labels=list(per), showmeans=True, whis=(5, 95), flierprops={"markersize": 2})
+        ax.set_title(title + ", whiskers 5-95%")
+        ax.tick_params(axis="x", rotation=45)
+        if key == "mse_px2":
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"MUCT: {summary['faces']} faces ({summary['subset']}), scheme muct68")
+    return _save(fig, path)
+
+
+def plot_muct_cameras(summary: dict, path: Path) -> Path:
+    """Per camera and variant: median MSE and the fraction of faces folded."""
+    plt = _plt()
+    cams = summary["cameras"]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
+    xs = np.arange(len(cams))
+    for v in summary["variants"]:
+        med = [cams[c]["variants"][v]["mse_px2_median"] for c in cams]
+        fold = [cams[c]["variants"][v]["e_flip_trial_fraction"] for c in cams]
+        axes[0].plot(xs, [np.nan if m is None else m for m in med], marker="o", label=v)
+        axes[1].plot(xs, [np.nan if f is None else 100 * f for f in fold], marker="o", label=v)
+    for ax, title in ((axes[0], "median MSE (px²)"), (axes[1], "faces folded (%)")):
+        ax.set_xticks(xs, [f"camera {c}" for c in cams])
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[1].legend(fontsize=7, ncol=2)
+    fig.suptitle("MUCT per camera (a frontal; each camera with its mirrored copies)")
+    return _save(fig, path)
+
+
+def plot_muct_consistency(summary: dict, path: Path) -> Path:
+    """Identity ICC, rig yaw SD per camera pair and mirror yaw disagreement, per variant."""
+    plt = _plt()
+    variants = list(summary["variants"])
+    cons = summary["consistency"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
+    xs = np.arange(len(variants))
+    icc = [summary["variants"][v]["identity_icc"] for v in variants]
+    axes[0].bar(xs, [np.nan if x is None else x for x in icc])
+    axes[0].set_title("identity: mean ICC of the shape units (higher = better)")
+    axes[0].set_ylim(0, 1)
+    pairs = sorted({p for v in variants for p in cons[v]["rig"]["pairs"]})
+    w = 0.8 / max(len(pairs), 1)
+    for k, pname in enumerate(pairs):
+        sd = [cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants]
+        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, [np.nan if x is None else x for x in sd], w, label=pname)
+    axes[1].set_title("rig: SD of yaw(camera) − yaw(a) over subjects (°)")
+    if pairs:
+        axes[1].legend(fontsize=7)
+    my = [summary["variants"][v]["mirror_yaw_deg_median"] for v in variants]
+    axes[2].bar(xs, [np.nan if x is None else max(x, 1e-6) for x in my])
+    axes[2].set_yscale("log")
+    axes[2].axhline(1.0, color="grey", ls="--", lw=1)
+    axes[2].set_title("mirror: median |yaw + yaw(mirror)| (°)")
+    for ax in axes:
+        ax.set_xticks(xs, variants, rotation=45, ha="right")
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
+    """The Markdown report of a MUCT run."""
+    plots = plots or {}
+    pp = summary["paper_protocol"]
+    parts = ["# candidefit evaluation: MUCT faces", ""]
+    if command:
+        parts += ["```", command, "```", ""]
+    parts += ["## Protocol", "",
+              f"- file `{summary['muct']}`: {summary['rows']} rows, {summary['skipped']} skipped, "
+              f"{summary['faces']} faces run (subset `{summary['subset']}`)",
+              "- scheme `muct68` (docs/landmarks.md); each face fitted with the pairs of its available "
+              "points only (a point at 0,0 is left out); images 480 × 640; contour `dynamic`",
+              f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",
+              f"- paper protocol: {pp['selection']}",
+              f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
+              f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)"]
+    parts += [f"- skipped: {w}" for w in summary["skipped_rows"]]
+    parts.append("")
+    for title, (h, rows) in muct_tables(summary).items():
+        parts += [f"## {title[0].upper() + title[1:]}", "", markdown_table(h, rows), ""]
+        if title.startswith("paper protocol") and pp.get("reduction"):
+            red = pp["reduction"]
+            parts += [f"A6-WP → DLT-S-λ: MSE {_fmt(red['mse_px2'][0])} → {_fmt(red['mse_px2'][1])} px² "
+                      f"({_fmt(red['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, "
+                      f"{_fmt(red['paper_mse_reduction_pct'])}% lower), mean e_flip {_fmt(red['e_flip_mean'][0])} → "
+                      f"{_fmt(red['e_flip_mean'][1])} (paper 19.68 → 1.05).", ""]
+    parts += ["Columns: MSE the paper's mean squared landmark error (px²) per face, its mean, median and "
+              "90th percentile; `folded` the fraction of faces with e_flip > 0; ICC the mean over the shape "
+              "units of the intraclass correlation over subjects (between-subject variance over total), "
+              "σw/σb the median within-subject spread relative to the spread across subjects; rig SD the "
+              "standard deviation over subjects and sessions of yaw (pitch) of camera b-e minus camera a, "
+              "mean over the four pairs; mirror |Δyaw| the median over face/mirror pairs of |yaw + yaw′|.", ""]
+    for key, label in (("distributions", "MSE and e_flip per variant"), ("cameras", "per camera"),
+                       ("consistency", "consistency measures")):
+        if key in plots:
+            parts += [f"![{label}]({plots[key]})", ""]
+    d = summary["variants"].get("DLT-S-lambda")
+    if d:
+        parts += ["## Worst faces (DLT-S-lambda)", "",
+                  "By MSE: " + ", ".join(f"`{w['name']}` {_fmt(w['mse_px2'])} px² (e_flip {w['e_flip']})"
+                                         for w in d["worst_mse_faces"]), "",
+                  "Folded: " + (", ".join(f"`{w['name']}` e_flip {w['e_flip']}" for w in d["most_folded_faces"])
+                                or "none"), ""]
+    cons = summary["consistency"].get("DLT-S-lambda")
+    if cons:
+        rows = [[k, str(p["shots"]), _fmt(p["yaw_diff_mean_deg"]), _fmt(p["yaw_diff_sd_deg"]),
+                 _fmt(p["pitch_diff_mean_deg"]), _fmt(p["pitch_diff_sd_deg"])] for k, p in cons["rig"]["pairs"].items()]
+        if rows:
+            parts += ["## Rig consistency (DLT-S-lambda)", "",
+                      markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"], rows), ""]
+        rows = [[n, _fmt(u["icc"]), _fmt(u["within_over_between"]), str(u["faces"])]
+                for n, u in cons["identity"]["units"].items()]
+        if rows:
+            parts += ["## Identity consistency per shape unit (DLT-S-lambda)", "",
+                      markdown_table(["shape unit", "ICC", "σw/σb", "faces"], rows), ""]
+        m = cons["mirror"]
+        parts += ["## Mirror consistency (DLT-S-lambda)", "",
+                  f"{m['faces']} face/mirror pairs: median |yaw + yaw′| {_fmt(m['yaw_deg_median'])}° "
+                  f"(90th percentile {_fmt(m['yaw_deg_p90'])}°), |roll + roll′| {_fmt(m['roll_deg_median'])}°, "
+                  f"|pitch − pitch′| {_fmt(m['pitch_deg_median'])}°; parameter disagreement (RMS, as vertex "
+                  f"displacement in model units) shape {_fmt(m['shape_rms_median'])}, animation "
+                  f"{_fmt(m['animation_rms_median'])}. Left/right unit pairs: "
+                  + ", ".join(f"{a} ↔ {b}" for a, b in summary["mirror_units"]["animation_pairs"]), ""]
+    return "\n".join(parts)
+
+
+def write_muct_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
+    """The MUCT counterpart of :func:`write_report`: report.md, results.json, records.csv and
+    the plots ``distributions.png``, ``cameras.png``, ``consistency.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s, recs = result.summary, result.records
+    written, plots = [], {}
+    written.append(plot_muct_distributions(recs, s, out / "distributions.png"))
+    plots["distributions"] = "distributions.png"
+    if s["cameras"]:
+        written.append(plot_muct_cameras(s, out / "cameras.png"))
+        plots["cameras"] = "cameras.png"
+    written.append(plot_muct_consistency(s, out / "consistency.png"))
+    plots["consistency"] = "consistency.png"
+    written.append(atomic_write_text(out / "report.md", muct_markdown_report(s, plots, command)))
     from .result import _clean
 
     written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
