@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -518,11 +518,3 @@ def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=No
             "pitch_deg_median": _median(pitch),
             "shape_rms_median": _median(rms(Sm, S1, ds)),
             "animation_rms_median": _median(rms(Am, A1, da))}
-
-
-def group_by_variant(rows: Iterable[FitParams]) -> dict[str, list[FitParams]]:
-    """The rows of each variant, in order."""
-    out: dict[str, list[FitParams]] = {}
-    for r in rows:
-        out.setdefault(r.variant, []).append(r)
-    return out

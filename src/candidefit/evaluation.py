@@ -245,6 +245,7 @@ class EvaluationConfig:
         muct = Path(self.muct) if self.muct is not None else default_muct_path()
         if not muct.is_file():
             raise InputError("--muct: no such file", muct)
+        # the options shared with the other data kinds (λ_t, λ_c, jobs, variants) are checked as usual
         checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
                        images=None)

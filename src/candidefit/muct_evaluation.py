@@ -20,7 +20,7 @@ from .consistency import (
 )
 from .muct import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, parse_muct_name
 
-__all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "variant_stats", "fit_params"]
+__all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
 
 #: The paper's MUCT figures (Grasshof et al. 2015, Sec. 4): 104 frontal faces, 49 points.
 PAPER_MUCT = {
@@ -149,7 +149,7 @@ def _per_face(records, variant):
     return {r.face_name: r for r in records if r.variant == variant and r.ok}
 
 
-def _targets(summary: dict, records, frontal_names: set[str]) -> dict:
+def _targets(summary: dict, records) -> dict:
     """Each target of the issue: the figure, the bound, met or not (None: not measurable here)."""
     out = {}
     v = summary["variants"].get(DEFAULT_VARIANT)
@@ -276,8 +276,7 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
 
 
 def add_targets(summary: dict, records) -> dict:
-    """Add ``targets`` (after ``wall_time_s`` is known); returns ``summary``."""
-    frontal = {r.face_name for r in records
-               if (lambda i: i.camera == "a" and not i.mirrored)(parse_muct_name(r.face_name))}
-    summary["targets"] = _targets(summary, records, frontal)
+    """Add ``targets`` (each of the issue's targets for DLT-S-λ: value, bound, met) once
+    ``wall_time_s`` is known; returns ``summary``."""
+    summary["targets"] = _targets(summary, records)
     return summary

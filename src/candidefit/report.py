@@ -458,8 +458,9 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     pp = summary["paper_protocol"]
     rows = []
     for v, s in pp["variants"].items():
-        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["paper_mse_px2"]), _fmt(s["e_flip_mean"]),
-                     _fmt(s["paper_e_flip_mean"]), _pct(s["e_flip_trial_fraction"]),
+        paper = [("–" if x is None else f"{x:g}") for x in (s["paper_mse_px2"], s["paper_e_flip_mean"])]
+        rows.append([v, _fmt(s["mse_px2"]), paper[0], _fmt(s["e_flip_mean"]),
+                     paper[1], _pct(s["e_flip_trial_fraction"]),
                      _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
                      f"{s['failed']}/{pp['faces']}"])
     est = pp["estimable"]
@@ -476,7 +477,7 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
                      _fmt(s["mirror_yaw_deg_median"]), _fmt(s["time_ms_median"]), f"{s['failed']}/{s['faces']}"])
     out[f"all {summary['faces']} faces ({summary['subset']})"] = (
         ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
-         "rig yaw SD°", "rig pitch SD°", "mirror |Δyaw|° med", "ms/fit", "failed"], rows)
+         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"], rows)
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
         rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
@@ -607,7 +608,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               "units of the intraclass correlation over subjects (between-subject variance over total), "
               "σw/σb the median within-subject spread relative to the spread across subjects; rig SD the "
               "standard deviation over subjects and sessions of yaw (pitch) of camera b-e minus camera a, "
-              "mean over the four pairs; mirror |Δyaw| the median over face/mirror pairs of |yaw + yaw′|.", ""]
+              "mean over the four pairs; mirror Δyaw the median over face/mirror pairs of the absolute "
+              "yaw + yaw′ (a face's yaw and its mirror's should cancel).", ""]
     for key, label in (("distributions", "MSE and e_flip per variant"), ("cameras", "per camera"),
                        ("consistency", "consistency measures")):
         if key in plots:
