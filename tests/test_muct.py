@@ -242,6 +242,7 @@ def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
     ours = d["variants"]["DLT-S-lambda"]
     assert ours["e_flip_trial_fraction"] == 0.0 and ours["estimated_animation_units"] == 48
     assert ours["identity_icc"] is not None
+    assert ours["mirror_yaw_deg_median"] < 1.0  # the mirror target, on these faces
     pp = d["paper_protocol"]
     assert pp["faces"] == 2 and pp["face_names"] == ["i000qa-fn", "i002qa-mn"]
     assert pp["variants"]["A6-WP"]["paper_mse_px2"] == 98.95 and pp["estimable"]["animation_units"] == 48

@@ -552,6 +552,24 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
     return tasks, info
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children (the workers), s."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average (None where the system has none)."""
+    import os
+
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
 @dataclass(frozen=True, eq=False)
 class EvaluationResult:
     """Records of a run (ordered by face, then configuration) and their summary."""
@@ -588,6 +606,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     from threadpoolctl import threadpool_limits
 
     t0 = time.perf_counter()
+    cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
     model = model if model is not None else load_model()
     scheme = get_scheme(config.landmarks, model)
@@ -643,6 +662,9 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     if muct_info is not None:
         from .muct_evaluation import add_targets
 
+        # the machine may be shared: the CPU time of this process and its workers, and the load
+        summary["cpu_time_s"] = _cpu_seconds() - cpu0
+        summary["load_average"] = {"start": load0, "end": _load_average()}
         add_targets(summary, records)
     return EvaluationResult(config, records, summary, wall)
 

@@ -497,10 +497,20 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     tg = summary.get("targets") or {}
     if tg:
         rows = []
+        def show(k, x):
+            if isinstance(x, dict):
+                return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
+            if isinstance(x, str) or x is None:
+                return "–" if x is None else x
+            if k.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
+                return f"{100 * x:.2f}%"
+            if k.startswith("time"):
+                return f"{x:.0f} s"
+            return _fmt(x)
+
         for k, t in tg.items():
-            val = t["value"]
-            val = ", ".join(f"{a} {_fmt(b)}" for a, b in val.items()) if isinstance(val, dict) else _fmt(val)
-            rows.append([k, val, str(t["bound"]), "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
+            rows.append([k, show(k, t["value"]), show(k, t["bound"]),
+                         "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
         out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
     return out
 
@@ -577,6 +587,16 @@ def plot_muct_consistency(summary: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _load_line(summary: dict) -> str:
+    """How busy the machine was: CPU time of the run and the load average, if recorded."""
+    cpu, load = summary.get("cpu_time_s"), summary.get("load_average") or {}
+    out = "" if cpu is None else f"; CPU time {cpu:.0f} s (this process and its workers)"
+    if load.get("start") is not None:
+        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} "
+                "at the end")
+    return out
+
+
 def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
     """The Markdown report of a MUCT run."""
     plots = plots or {}
@@ -592,7 +612,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",
               f"- paper protocol: {pp['selection']}",
               f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
-              f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)"]
+              f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)"
+              + _load_line(summary)]
     parts += [f"- skipped: {w}" for w in summary["skipped_rows"]]
     parts.append("")
     for title, (h, rows) in muct_tables(summary).items():
