@@ -14,6 +14,7 @@ from candidefit.errors import InputError
 from candidefit.landmarks import MUCT68_NAMES, get_scheme, muct68
 from candidefit.muct import (
     MUCT68_MIRROR,
+    mirror_face,
     mirror_landmarks,
     paper_protocol_faces,
     parse_muct_name,
@@ -108,6 +109,25 @@ def test_mirror_of_a_face_is_its_ir_row(muct):
     # twice mirrored is the face itself
     f = pairs[0][0]
     np.testing.assert_allclose(mirror_landmarks(mirror_landmarks(f.landmarks)), f.landmarks)
+
+
+def test_mirror_face_and_a_wrong_ir_row_warns(muct, tmp_path):
+    by = {f.name: f for f in muct.faces}
+    f = by["i000qb-fn"]
+    g = mirror_face(f)
+    assert g.name == "ir000qb-fn" and g.info.mirrored and mirror_face(g).name == f.name
+    np.testing.assert_allclose(g.landmarks, by["ir000qb-fn"].landmarks, atol=0.1 + 1e-9)
+    good = _good_row("i000qa-fn")
+    xy = np.array(good[2:], float).reshape(68, 2)
+    mirrored = mirror_landmarks(xy)
+    wrong = mirrored.copy()
+    wrong[5] += 3.0
+    rows = [good, ["ir000qa-fn", "0"] + [f"{v:.1f}" for v in mirrored.ravel()],
+            ["i002qa-mn", "0"] + good[2:], ["ir002qa-mn", "0"] + [f"{v:.1f}" for v in wrong.ravel()]]
+    lines = []
+    data = read_muct(_write(tmp_path, rows), warn=lines.append)
+    assert len(data.faces) == 4 and data.skipped == ()
+    assert len(lines) == 1 and ":5: ir002qa-mn is not the mirror of i002qa-mn (line 4)" in lines[0]
 
 
 def test_subsets_and_paper_protocol(muct):

@@ -10,8 +10,9 @@ horizontally mirrored, relabelled copy), subject ``SSS``, session/lighting lette
 :func:`read_muct` reads the file into :class:`MuctFace` objects (unavailable points as NaN, in
 the order of :func:`candidefit.landmarks.muct68`); a malformed row is skipped with one warning
 line naming the file and line, and counted (:attr:`MuctData.skipped`), never dropped silently.
-:data:`MUCT68_MIRROR` and :func:`mirror_landmarks` give the mirror image of a face in the
-same point order (what the ``ir`` rows are); :func:`select_faces` and
+:data:`MUCT68_MIRROR`, :func:`mirror_landmarks` and :func:`mirror_face` give the mirror image
+of a face in the same point order (what the ``ir`` rows are; :func:`read_muct` warns about an
+``ir`` row that is not); :func:`select_faces` and
 :func:`paper_protocol_faces` pick the subsets of the evaluation (docs/evaluation.md, "MUCT").
 """
 
@@ -44,6 +45,7 @@ __all__ = [
     "default_muct_path",
     "read_muct",
     "mirror_landmarks",
+    "mirror_face",
     "select_faces",
     "paper_protocol_faces",
 ]
@@ -301,7 +303,31 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
         faces.append(MuctFace(name, info, line, tag, pts))
     if not faces:
         raise InputError("no usable face in the MUCT landmark file", path)
+    _check_mirrors(faces, path, warn)
     return MuctData(path, tuple(faces), tuple(skipped))
+
+
+#: Largest difference (pixels) between an ``ir`` row and the mirror of its ``i`` row before
+#: :func:`read_muct` warns (the shared file's rows agree to its 0.1 px rounding).
+MIRROR_TOLERANCE_PX = 1.0
+
+
+def _check_mirrors(faces: Sequence[MuctFace], path, warn) -> None:
+    """One warning line per ``ir`` face that is not the mirror of its ``i`` face (both kept:
+    the mirror consistency measure would then compare two different annotations)."""
+    by = {f.name: f for f in faces}
+    for g in faces:
+        if not g.info.mirrored:
+            continue
+        f = by.get("i" + g.name[2:])
+        if f is None:
+            continue
+        m = mirror_face(f).landmarks
+        same_gaps = np.array_equal(np.isnan(m), np.isnan(g.landmarks))
+        err = float(np.nanmax(np.abs(m - g.landmarks))) if same_gaps else float("inf")
+        if err > MIRROR_TOLERANCE_PX:
+            what = "different points unavailable" if not same_gaps else f"up to {err:.1f} px apart"
+            warn(f"{path}:{g.line}: {g.name} is not the mirror of {f.name} (line {f.line}): {what}")
 
 
 def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
@@ -327,6 +353,16 @@ def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
     out = lm[..., list(MUCT68_MIRROR), :].copy()
     out[..., 0] = (width - 1) - out[..., 0]
     return out
+
+
+def mirror_face(face: MuctFace) -> MuctFace:
+    """The face of the mirrored image: ``i…`` becomes ``ir…`` (and back), the points
+    :func:`mirror_landmarks`; what the file's ``ir`` row of ``face`` is."""
+    i = face.info
+    name = ("i" + face.name[2:]) if i.mirrored else ("ir" + face.name[1:])
+    lm = mirror_landmarks(face.landmarks)
+    lm.setflags(write=False)
+    return MuctFace(name, parse_muct_name(name), face.line, face.tag, lm)
 
 
 def _order_key(face: MuctFace):
