@@ -38,6 +38,7 @@ __all__ = [
     "MUCT_CAMERAS",
     "MUCT_SUBSETS",
     "PAPER_PROTOCOL_FACES",
+    "MIRROR_TOLERANCE_PX",
     "MuctName",
     "MuctFace",
     "MuctData",
@@ -205,7 +206,8 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     ``FILE:LINE: skipping row (NAME): reason`` and listed in :attr:`MuctData.skipped`: a row
     with a missing (or extra) column, a coordinate that is not a number, a point outside the
     480 × 640 image, a name that does not follow ``iSSSLC-GX``, a name seen before, or fewer
-    than ``min_pairs`` available points among the scheme's pairs.
+    than ``min_pairs`` available points among the scheme's pairs. An ``ir`` row that is not the
+    mirror of its ``i`` row (:data:`MIRROR_TOLERANCE_PX`) is kept, with one warning line.
 
     Parameters
     ----------
