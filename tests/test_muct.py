@@ -326,3 +326,15 @@ def test_muct_report_files(tmp_path, model):
     with (tmp_path / "out" / "records.csv").open() as fh:
         rec = list(csv.DictReader(fh))
     assert len(rec) == 20 and "yaw" in rec[0] and "shape" not in rec[0]
+
+
+def test_output_without_matplotlib_is_refused_before_the_run(tmp_path, monkeypatch):
+    import importlib.util
+
+    from candidefit.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a))
+    path, _ = _small_file(tmp_path)
+    rc = main(["evaluate", "--data", "muct", "--muct", str(path), "-o", str(tmp_path / "out")])
+    assert rc == 2 and not (tmp_path / "out").exists()

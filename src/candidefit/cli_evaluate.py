@@ -110,6 +110,11 @@ def evaluate(
                               jobs=jobs, images=images, sweeps=not no_sweeps,
                               synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect, muct=muct,
                               subset=subset, faces=faces).validated()
+    if output is not None:
+        from importlib.util import find_spec
+
+        if find_spec("matplotlib") is None:  # say so before a long run, not after it
+            raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True) as bar:
         task = bar.add_task(f"{config.data}", total=None)
