@@ -75,7 +75,7 @@ def evaluate(
     trials: int = typer.Option(200, "--trials", help="Number of synthetic faces."),
     seed: int = typer.Option(0, "--seed", help="Seed of the synthetic faces."),
     noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
-    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all."),
+    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all (--data muct: muct68)."),
     lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
     lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
     jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes."),
