@@ -14,6 +14,7 @@ cv2 = pytest.importorskip("cv2")
 pytest.importorskip("dlib")
 
 from candidefit.cli_photo import demo, find_demo_images, fit, track  # noqa: E402
+from candidefit.cli_common import cli_message  # noqa: E402
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402
 from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
@@ -32,7 +33,7 @@ class Run:
         self.stdout, self.stderr = res.stdout, res.stderr
         self.code = res.exit_code
         if isinstance(res.exception, InputError):
-            self.stderr += f"candidefit: error: {res.exception}\n"
+            self.stderr += f"candidefit: error: {cli_message(res.exception)}\n"
             self.code = 2
         elif res.exception is not None and not isinstance(res.exception, SystemExit):
             raise res.exception

@@ -205,15 +205,15 @@ def test_bad_input(model, face):
         fit_landmarks(bad, scheme, model)
     with pytest.raises(InputError, match="68"):
         fit_landmarks(f[:60], scheme, model)
-    with pytest.raises(InputError, match="image size"):
+    with pytest.raises(InputError, match="image_size"):
         fit_landmarks(f, scheme, model, image_size=(0, 480))
     with pytest.raises(InputError, match="method"):
         fit_landmarks(f, scheme, model, method="nope")
-    with pytest.raises(InputError, match="lambda-c"):
+    with pytest.raises(InputError, match="lambda_c"):
         fit_landmarks(f, scheme, model, lambda_c=0.0)
-    with pytest.raises(InputError, match="lambda"):
+    with pytest.raises(InputError, match="lambda_t"):
         fit_landmarks(f, scheme, model, lambda_t=-1.0)
-    with pytest.raises(InputError, match="image size|principal point"):
+    with pytest.raises(InputError, match="image_size or principal_point"):
         fit_landmarks(f, scheme, model, camera="pinhole")
 
 

@@ -994,8 +994,9 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     return cam
 
 
-def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
-    """Minimise the weighted reprojection error over ``cam.params`` (analytic Jacobian)."""
+def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0, focal_range=None):
+    """Minimise the weighted reprojection error over ``cam.params`` (analytic Jacobian); an
+    estimated focal length stays inside ``focal_range`` (lo, hi) when given."""
     sw = np.sqrt(w)[:, None, None]
 
     def fun(p):
@@ -1007,11 +1008,16 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
     # keep the scale / focal length positive during the iterations (bounded trust region)
     p0 = cam.params
     lower = np.full(cam.n_params, -np.inf)
+    upper = np.full(cam.n_params, np.inf)
     if isinstance(cam, WeakPerspectiveCamera):
         lower[3] = 1e-6 * p0[3]
     elif isinstance(cam, PinholeCamera) and cam.estimate_focal:
         lower[6] = 1e-6 * p0[6]
-    res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, np.inf), method="trf",
+        if focal_range is not None:
+            lower[6], upper[6] = focal_range
+            p0 = p0.copy()
+            p0[6] = min(max(p0[6], focal_range[0] * (1 + 1e-9)), focal_range[1] * (1 - 1e-9))
+    res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, upper), method="trf",
                                        loss=loss, f_scale=f_scale, x_scale="jac", ftol=1e-14,
                                        xtol=1e-14, gtol=1e-14, max_nfev=200)
     try:
@@ -1022,7 +1028,8 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
 
 def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
                      weights: Any = None, initial: PinholeCamera | None = None,
-                     loss: str = "linear", f_scale: float = 1.0) -> PinholeCamera:
+                     loss: str = "linear", f_scale: float = 1.0,
+                     focal_range: tuple[float, float] | None = None) -> PinholeCamera:
     """Pinhole pose (and optionally focal length) minimising the reprojection error.
 
     Minimises ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of it) over
@@ -1048,6 +1055,9 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         An extra starting point.
     loss, f_scale
         Passed to :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, pixels).
+    focal_range : (float, float), optional
+        Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
+        undetermined and it would run towards infinity.
 
     Returns
     -------
@@ -1084,8 +1094,14 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
                                         estimate_focal))
     except InputError as e:
         dlt_error = e
-    if f0 is not None or starts:
-        f_start = f0 if f0 is not None else starts[0].focal_length
+    if f0 is None and not starts and focal_range is not None:
+        # no finite DLT camera (e.g. an exactly orthographic view): start the focal length
+        # inside its range, from the weak-perspective pose
+        f0_range = math.sqrt(focal_range[0] * focal_range[1])
+    else:
+        f0_range = None
+    if f0 is not None or starts or f0_range is not None:
+        f_start = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
         weak = estimate_weak_perspective(X, x, w)
         tz = f_start / weak.scale
         t_xy = (weak.t - c) / weak.scale
@@ -1099,7 +1115,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
 
     best, best_cost = None, math.inf
     for start in starts:
-        cam, cost = _refine(start, X, x, w, loss, f_scale)
+        cam, cost = _refine(start, X, x, w, loss, f_scale, focal_range if estimate_focal else None)
         if cost < best_cost and np.all(cam.depth(X) > 0):
             best, best_cost = cam, cost
     if best is None:

@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from .cli_common import JsonOpt, ModelOpt
+from .cli_common import JsonOpt, ModelOpt, cli_message
 from .cli_common import print_json as _print_json
 from .errors import CandidefitError, InputError
 
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = app(args=argv, standalone_mode=False)
     except InputError as exc:
-        typer.echo(f"candidefit: error: {exc}", err=True)
+        typer.echo(f"candidefit: error: {cli_message(exc)}", err=True)
         return 2
     except CandidefitError as exc:
         typer.echo(f"candidefit: error: {exc}", err=True)

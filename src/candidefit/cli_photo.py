@@ -74,9 +74,8 @@ def _exit_status(n_ok: int, n_failed: int) -> int:
 
 
 def pose_of(result) -> dict:
-    """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult: its pose camera's, else its camera's."""
-    cam = result.pose_camera if result.pose_camera is not None else result.camera
-    d = cam.pose_dict()
+    """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult's head pose (None without one)."""
+    d = result.pose_dict() or {}
     return {k: d.get(k) for k in ("yaw", "pitch", "roll")}
 
 

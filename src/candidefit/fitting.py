@@ -32,13 +32,15 @@ times the unit displacements, and the prior's closed-form normal derivatives.
 from __future__ import annotations
 
 import math
+import numbers
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 from . import cameras as cams
+from . import checks
 from .errors import InputError
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
@@ -66,6 +68,20 @@ A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
 CONTOUR_MODES = ("fixed", "exclude", "dynamic")
 CAMERAS = ("projective", "pinhole", "weak", "linear")
 LAMBDA_T_DEFAULT = 10.0
+#: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
+#: float64 can resolve (the paper used 0.1 to 100).
+LAMBDA_T_MAX = 1e6
+#: Caps of ``max_iterations`` and ``sweeps`` (the defaults are 100 and 1).
+MAX_ITERATIONS_MAX = 100_000
+SWEEPS_MAX = 100
+#: Landmark coordinates must lie within ±COORDINATE_MAX_PX pixels (no image is that large;
+#: beyond, the camera estimates lose the digits they need).
+COORDINATE_MAX_PX = 1e6
+#: The feature points' RMS radius must be at least this many pixels, and at least
+#: ``MIN_RELATIVE_SPREAD`` of their largest coordinate magnitude (measured: below, the
+#: projective fit's error grows by more than a third).
+MIN_RADIUS_PX = 1e-3
+MIN_RELATIVE_SPREAD = 1e-6
 #: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
 #: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
 REFERENCE_RADIUS_PX = 50.0
@@ -126,6 +142,8 @@ def get_method(name: str | Method) -> Method:
     """Look a method up by name (case-insensitive; ``λ`` may stand for ``lambda``)."""
     if isinstance(name, Method):
         return name
+    if not isinstance(name, str):
+        raise InputError(f"method must be a method name, got {name!r}", param="method")
     key = _ALIASES.get(name.lower(), name)
     for n, m in METHODS.items():
         if n.lower() == key.lower():
@@ -145,8 +163,8 @@ class FitOptions:
         Override the method's camera: ``projective``, ``pinhole`` (calibrated; its pose is the
         head pose) or ``weak``.
     lambda_t : float
-        Weight of the prior (the paper found 10 best of 0.1, 1, 10, 100). Only used by methods
-        with a prior.
+        Weight of the prior (the paper found 10 best of 0.1, 1, 10, 100), in [0, 1e6]. Only
+        used by methods with a prior.
     lambda_c : float
         Correlation threshold of the subsets, in (0, 1].
     correlation : {'restricted', 'full'}
@@ -155,11 +173,13 @@ class FitOptions:
         How the jaw-line landmarks correspond: fixed vertices (the paper), left out, or matched
         to the nearest point of the projected model outline at every iteration.
     focal_length : float, optional
-        Pinhole focal length in pixels; estimated when None.
+        Pinhole focal length in pixels; estimated when None, and then kept within
+        :data:`candidefit.checks.FOCAL_RANGE` × max(width, height) (a bound reached is a
+        ``camera_degenerate`` warning).
     principal_point : (float, float), optional
         Pinhole principal point; default the image centre.
     max_iterations : int
-        Cap on the outer (camera ↔ subsets) iterations.
+        Cap on the outer (camera ↔ subsets) iterations (1 to 100 000).
     tol : float
         Stop when the cost decreases by less than ``tol`` times its value in one outer
         iteration (and, with the prior on, no triangle is folded).
@@ -213,31 +233,96 @@ class FitOptions:
     lambda_floor: float | None = None
 
     def validated(self) -> "FitOptions":
+        """The options with the method's canonical name; :class:`InputError` naming the first
+        bad option (``param`` = its name)."""
         m = get_method(self.method)
         if self.camera is not None and self.camera not in ("projective", "pinhole", "weak"):
-            raise InputError(f"--camera must be projective, pinhole or weak, got {self.camera!r}")
-        if not (math.isfinite(self.lambda_t) and self.lambda_t >= 0):
-            raise InputError(f"--lambda must be a finite number >= 0, got {self.lambda_t}")
-        if not (0.0 < self.lambda_c <= 1.0):
-            raise InputError(f"--lambda-c must be in (0, 1], got {self.lambda_c}")
+            raise InputError(f"camera must be projective, pinhole or weak, got {self.camera!r}", param="camera")
+        lam = _real_option(self.lambda_t, "lambda_t")
+        if not (0.0 <= lam <= LAMBDA_T_MAX):
+            raise InputError(f"lambda_t must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_t!r}",
+                             param="lambda_t")
+        lc = _real_option(self.lambda_c, "lambda_c")
+        if not (0.0 < lc <= 1.0):
+            raise InputError(f"lambda_c must be in (0, 1], got {self.lambda_c!r}", param="lambda_c")
         if self.correlation not in ("restricted", "full"):
-            raise InputError(f"correlation must be 'restricted' or 'full', got {self.correlation!r}")
+            raise InputError(f"correlation must be 'restricted' or 'full', got {self.correlation!r}",
+                             param="correlation")
         if self.contour not in CONTOUR_MODES:
-            raise InputError(f"--contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}")
-        if self.focal_length is not None and not (math.isfinite(self.focal_length) and self.focal_length > 0):
-            raise InputError(f"--focal-length must be a positive number, got {self.focal_length}")
+            raise InputError(f"contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}",
+                             param="contour")
+        focal = self.focal_length
+        if focal is not None:
+            focal = _real_option(focal, "focal_length")
+            if not focal > 0:
+                raise InputError(f"focal_length must be a positive number of pixels, got {self.focal_length!r}",
+                                 param="focal_length")
+        pp = self.principal_point
+        if pp is not None:
+            try:
+                pp = tuple(_real_option(v, "principal_point") for v in pp)
+            except TypeError:
+                pp = ()
+            if len(pp) != 2:
+                raise InputError(f"principal_point must be two numbers (x, y) in pixels, got {self.principal_point!r}",
+                                 param="principal_point")
+        for name, hi in (("max_iterations", MAX_ITERATIONS_MAX), ("sweeps", SWEEPS_MAX)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= hi):
+                raise InputError(f"{name} must be a whole number in [1, {hi}], got {v!r}", param=name)
+        tol = _real_option(self.tol, "tol")
+        if not (0.0 <= tol < 1.0):
+            raise InputError(f"tol must be a number in [0, 1), got {self.tol!r}", param="tol")
         if self.prior not in PRIORS:
-            raise InputError(f"--prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
-        if self.prior_angle is not None and not (0.0 < self.prior_angle <= 90.0):
-            raise InputError(f"--prior-angle must be in (0, 90] degrees, got {self.prior_angle}")
-        if self.prior_hinge_weight is not None and not (math.isfinite(self.prior_hinge_weight)
-                                                        and self.prior_hinge_weight >= 0):
-            raise InputError(f"prior_hinge_weight must be a finite number >= 0, got {self.prior_hinge_weight}")
-        if self.lambda_floor is not None and not (math.isfinite(self.lambda_floor) and self.lambda_floor >= 0):
-            raise InputError(f"lambda_floor must be a finite number >= 0, got {self.lambda_floor}")
-        if self.max_iterations < 1 or self.sweeps < 1:
-            raise InputError("max_iterations and sweeps must be at least 1")
-        return replace(self, method=m.name)
+            raise InputError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}", param="prior")
+        angle = self.prior_angle
+        if angle is not None:
+            angle = _real_option(angle, "prior_angle")
+            if not (0.0 < angle <= 90.0):
+                raise InputError(f"prior_angle must be in (0, 90] degrees, got {self.prior_angle!r}",
+                                 param="prior_angle")
+        hinge, floor = self.prior_hinge_weight, self.lambda_floor
+        if hinge is not None:
+            hinge = _real_option(hinge, "prior_hinge_weight")
+            if not hinge >= 0:
+                raise InputError(f"prior_hinge_weight must be a finite number >= 0, got {self.prior_hinge_weight!r}",
+                                 param="prior_hinge_weight")
+        if floor is not None:
+            floor = _real_option(floor, "lambda_floor")
+            if not (0.0 <= floor <= LAMBDA_T_MAX):
+                raise InputError(f"lambda_floor must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_floor!r}",
+                                 param="lambda_floor")
+        for name in ("camera_in_blocks", "scale_invariant"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}", param=name)
+        return replace(self, method=m.name, lambda_t=lam, lambda_c=lc, focal_length=focal, principal_point=pp,
+                       max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
+                       camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
+                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor)
+
+
+def _real_option(value, name: str) -> float:
+    """``value`` as a finite float (a real number, not a bool or string), else InputError naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InputError(f"{name} must be a real number, got {value!r}", param=name)
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{name} must be a finite number, got {value!r}", param=name)
+    return v
+
+
+def _options(options: FitOptions | None, kwargs: dict) -> FitOptions:
+    """``options`` (default :class:`FitOptions`) with the keyword overrides, validated; an
+    unknown keyword is an InputError naming it."""
+    if options is not None and not isinstance(options, FitOptions):
+        raise InputError(f"options must be a FitOptions, got {type(options).__name__}", param="options")
+    known = {f.name for f in fields(FitOptions)}
+    for k in kwargs:
+        if k not in known:
+            raise InputError(f"unknown option {k!r}; the options are {', '.join(sorted(known))}", param=k)
+    if "method" in kwargs and not isinstance(kwargs["method"], (str, Method)):
+        raise InputError(f"method must be a method name, got {kwargs['method']!r}", param="method")
+    return replace(options or FitOptions(), **kwargs).validated()
 
 
 # ------------------------------------------------------------------------------------------
@@ -542,6 +627,7 @@ class _Solver:
         self.mu = _MU0
         self.sweeps = 1
         self.last_cost = float("nan")
+        self.focal_range = None
         self._cols: dict = {}
         self.refresh()
 
@@ -574,6 +660,14 @@ class _Solver:
         pf = self.p_fixed
         b = self.setup.basis
         return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
+
+    def _bounded(self, params: np.ndarray) -> np.ndarray:
+        """Camera parameters with an estimated pinhole focal length kept in ``focal_range``
+        (:func:`candidefit.checks.focal_bounds`): a face that looks orthographic would let it
+        run away towards infinity."""
+        if self.focal_range is not None and params.size == 7:
+            params[6] = min(max(params[6], self.focal_range[0]), self.focal_range[1])
+        return params
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
@@ -654,7 +748,7 @@ class _Solver:
                 cam_new = cams.ProjectiveCamera._trusted(cam.P.ravel() + delta[:nc])
             else:
                 try:
-                    cam_new = cam.with_params(cam.params + delta[:nc])
+                    cam_new = cam.with_params(self._bounded(cam.params + delta[:nc]))
                 except InputError:
                     self.mu *= 10.0
                     continue
@@ -701,7 +795,7 @@ class _Solver:
             H, g = J.T @ J, J.T @ r
             step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
             try:
-                new = cam.with_params(cam.params + step)
+                new = cam.with_params(self._bounded(cam.params + step))
             except InputError:
                 break
             if self.landmark_cost(new) < float(r @ r):
@@ -728,7 +822,7 @@ def _check_not_coplanar(setup: FitSetup) -> None:
     """The DLT needs model points that span 3D (checked once per setup, :func:`_spans_3d`)."""
     if not setup.spans_3d:
         raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
-                         "plane; the projective camera (DLT) cannot be estimated")
+                         "plane; the projective camera (DLT) cannot be estimated", param="scheme")
 
 
 def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
@@ -741,10 +835,10 @@ def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
         pp = options.principal_point
         if pp is None and image_size is not None:
             pp = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
-        if pp is None:
-            raise InputError("the pinhole camera needs the image size (--image or --image-size) "
-                             "or a principal point")
-        return cams.estimate_pinhole(X, f, focal_length=options.focal_length, principal_point=pp)
+        # (fit_landmarks has checked that there is a principal point or an image size)
+        bounds = None if options.focal_length is not None else checks.focal_bounds(image_size, f)
+        return cams.estimate_pinhole(X, f, focal_length=options.focal_length, principal_point=pp,
+                                     focal_range=bounds)
     raise ValueError(kind)
 
 
@@ -752,14 +846,103 @@ def _initial_camera(kind: str, X, f, options: FitOptions, image_size):
 # The fit
 # ------------------------------------------------------------------------------------------
 
+def _real_array(value, name: str) -> np.ndarray:
+    """``value`` as a float array: real numbers only (floats, or integers of at least 16 bits);
+    bools, complex numbers, strings, None/objects and 8-bit integers (whose values have likely
+    wrapped around) are an InputError naming ``name``."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError) as exc:  # ragged nesting
+        raise InputError(f"{name} must be a numeric array: {exc}", param=name) from None
+    kind = a.dtype.kind
+    if kind == "f" or (kind in "iu" and a.dtype.itemsize >= 2):
+        return a.astype(float)
+    what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "Python objects",
+            "i": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
+            "u": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
+            }.get(kind, f"values of type {a.dtype}")
+    raise InputError(f"{name} must be real numbers (floats or integers of 16 bits or more), got {what}", param=name)
+
+
 def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
-    f_all = np.asarray(landmarks, dtype=float)
+    """The landmarks as an (M, 2) float array; InputError (``param='landmarks'``) for a wrong
+    type, shape or count, infinite values, or coordinates beyond ±COORDINATE_MAX_PX. NaN
+    marks a missing point (allowed where the scheme has no model vertex)."""
+    f_all = _real_array(landmarks, "landmarks")
     if f_all.ndim != 2 or f_all.shape[1] != 2:
-        raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}")
+        raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}", param="landmarks")
     if f_all.shape[0] != scheme.n_points:
         raise InputError(f"{f_all.shape[0]} landmarks given, but the scheme {scheme.name!r} has "
-                         f"{scheme.n_points} points")
+                         f"{scheme.n_points} points", param="landmarks")
+    if np.any(np.isinf(f_all)):
+        bad = np.flatnonzero(np.any(np.isinf(f_all), axis=1))
+        raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are infinite",
+                         param="landmarks")
+    big = np.abs(np.nan_to_num(f_all)) > COORDINATE_MAX_PX
+    if big.any():
+        bad = np.flatnonzero(big.any(axis=1))
+        raise InputError(f"landmark coordinates must lie within ±{COORDINATE_MAX_PX:g} px; point(s) "
+                         f"{bad.tolist()[:10]} reach {np.abs(np.nan_to_num(f_all)).max():.3g} px", param="landmarks")
     return f_all
+
+
+def _check_spread(f: np.ndarray, indices: np.ndarray) -> None:
+    """InputError (``param='landmarks'``) when the used feature points f (n, 2) are too close
+    together for their coordinates' precision, or (nearly) on one line; names the check and,
+    when one point alone spoils the spread, that point (``indices``: their scheme indices)."""
+    rho = checks.rms_radius(f)
+    need = max(MIN_RADIUS_PX, MIN_RELATIVE_SPREAD * float(np.abs(f).max()))
+    if not rho >= need:
+        raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
+                         f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
+                         "(check 'spread': are they in pixels?)", param="landmarks")
+    sv = np.linalg.svd((f - f.mean(axis=0)) / rho, compute_uv=False)
+    if sv[1] <= 1e-6 * sv[0]:
+        # one far-off point makes the rest look like a line: name it
+        d = np.linalg.norm(f - np.median(f, axis=0), axis=1)
+        k = int(np.argmax(d))
+        rest = np.delete(f, k, axis=0)
+        sv_rest = np.linalg.svd(rest - rest.mean(axis=0), compute_uv=False)
+        if sv_rest[1] > 1e-6 * sv_rest[0]:
+            raise InputError(f"landmark {int(indices[k])} at ({f[k, 0]:.4g}, {f[k, 1]:.4g}) lies {d[k]:.3g} px "
+                             f"from the others, whose spread is {sv_rest[0] / math.sqrt(len(rest)):.3g} px; "
+                             "the points are degenerate (check 'collinear': the second singular value of the "
+                             f"centred points is {sv[1] / sv[0]:.1e} of the first)", param="landmarks")
+        raise InputError("the feature points lie on one line (check 'collinear': the second singular value of "
+                         f"the centred points is {sv[1] / sv[0]:.1e} of the first, limit 1e-6); no camera can "
+                         "be estimated", param="landmarks")
+
+
+def _check_image_size(image_size) -> tuple[int, int] | None:
+    """``image_size`` as two positive whole numbers (width, height), or InputError."""
+    if image_size is None:
+        return None
+    try:
+        bools = any(isinstance(v, (bool, np.bool_)) for v in image_size)
+    except TypeError:  # not a sequence
+        bools = True
+    a = _real_array(image_size, "image_size")
+    if bools or a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a != np.round(a)) or np.any(a < 1) \
+            or np.any(a > COORDINATE_MAX_PX):
+        raise InputError(f"image_size must be two whole numbers (width, height) in [1, {COORDINATE_MAX_PX:g}] "
+                         f"pixels, got {image_size!r}", param="image_size")
+    return int(a[0]), int(a[1])
+
+
+def _check_initial(initial, model: CandideModel) -> None:
+    """A warm start must be a finite FitResult of this model's parameter count."""
+    if initial is None:
+        return
+    if not isinstance(initial, FitResult):
+        raise InputError(f"initial must be a FitResult (a previous fit), got {type(initial).__name__}",
+                         param="initial")
+    shape, anim = _real_array(initial.shape, "initial"), _real_array(initial.animation, "initial")
+    if shape.shape != (model.n_shape_units,) or anim.shape != (model.n_animation_units,):
+        raise InputError(f"initial has {shape.size} shape and {anim.size} animation parameters; the model has "
+                         f"{model.n_shape_units} and {model.n_animation_units}", param="initial")
+    if not (np.all(np.isfinite(shape)) and np.all(np.isfinite(anim)) and initial.finite):
+        raise InputError("initial contains NaN or infinite values (a failed fit cannot be a warm start)",
+                         param="initial")
 
 
 def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = True) -> float:
@@ -810,87 +993,69 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     Returns
     -------
     FitResult
+        Checked for sanity: problems are in ``result.warnings`` with the codes of
+        :data:`candidefit.checks.WARNING_CODES` (points outside the image, a large reprojection
+        error, a degenerate camera, no head pose, a face turned away, numerical trouble). A
+        result with NaN or infinite values has ``converged`` False, ``finite`` False and a
+        ``non_finite`` warning.
 
     Raises
     ------
     InputError
-        NaN/inf coordinates, a landmark count that does not match the scheme, too few points
-        for the camera (DLT needs 6), degenerate point sets, a zero image size, bad options.
+        With ``param`` naming the argument: landmarks that are not real numbers (bool,
+        complex, strings, None, 8-bit integers), of the wrong shape or count, infinite, beyond
+        ±1e6 px, spanning too little (RMS radius below 1e-3 px or 1e-6 of their magnitude), on
+        one line, too few for the camera (DLT needs 6); a bad ``image_size``, ``initial``,
+        ``fixed_shape``, ``model`` or option (``lambda_t`` ...), an unknown keyword option.
     """
     t_start = time.perf_counter()
-    model = model if model is not None else load_model()
+    if model is None:
+        model = load_model()
+    elif not isinstance(model, CandideModel):
+        raise InputError(f"model must be a CandideModel, got {type(model).__name__}", param="model")
     if not isinstance(scheme, LandmarkScheme):
         scheme = get_scheme(scheme, model)
-    options = replace(options or FitOptions(), **kwargs).validated()
-    if image_size is not None:
-        w, h = image_size
-        if not (w > 0 and h > 0):
-            raise InputError(f"image size must be positive, got {w} x {h}")
+    options = _options(options, kwargs)
+    image_size = _check_image_size(image_size)
     f_all = _check_landmarks(landmarks, scheme)
+    _check_initial(initial, model)
     if fixed_shape is not None:
-        fixed_shape = np.asarray(fixed_shape, dtype=float)
+        fixed_shape = _real_array(fixed_shape, "fixed_shape")
         if fixed_shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(fixed_shape)):
-            raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers")
+            raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers", param="fixed_shape")
     setup = prepare(model, scheme, options, fix_shape=fixed_shape is not None)
     method = setup.method
     kind = options.camera or method.camera
     if method.camera == "linear" and options.camera not in (None, "weak"):
         raise InputError(f"method {method.name} has its own (linear orthographic) camera; "
-                         "--camera does not apply")
+                         "camera does not apply", param="camera")
     f = f_all[setup.point_indices]
     if not np.all(np.isfinite(f)):
         bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
-        raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf")
+        raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
+                         param="landmarks")
     n_needed = 6 if kind == "projective" else 4
     if f.shape[0] < n_needed:
         raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
-                         f"at least {n_needed}")
-    sv = np.linalg.svd(f - f.mean(axis=0), compute_uv=False)
-    if sv[1] <= 1e-6 * max(sv[0], 1e-300):
-        raise InputError("all feature points lie on one line (or one point); no camera can be estimated")
+                         f"at least {n_needed}", param="landmarks")
+    _check_spread(f, setup.point_indices)
     if kind == "projective":
         _check_not_coplanar(setup)
+    if kind == "pinhole" and options.principal_point is None and image_size is None:
+        raise InputError("the pinhole camera needs image_size or principal_point", param="image_size")
 
     # the face size for the scale-invariant prior weight: every given (finite) feature point
     given = f_all[np.all(np.isfinite(f_all), axis=1)]
     lambda_eff = effective_lambda(given, options.lambda_t, options.scale_invariant) if method.prior else 0.0
-    warns: list[str] = []
-    if method.camera == "linear":
-        p0 = np.zeros(setup.basis.shape[2])
-        if fixed_shape is not None:
-            p0[:setup.n_shape] = fixed_shape
-        res = _fit_linear(setup, f, options, p0)
-    else:
-        K = setup.basis.shape[2]
-        p0 = np.zeros(K)
-        init_cam = None
-        if initial is not None:
-            p0[:setup.n_shape] = initial.shape
-            p0[setup.n_shape:] = initial.animation
-            keep = np.zeros(K, dtype=bool)
-            keep[setup.free] = True
-            p0[~keep] = 0.0
-            kinds = {"projective": cams.ProjectiveCamera, "weak": cams.WeakPerspectiveCamera,
-                     "pinhole": cams.PinholeCamera}
-            if isinstance(initial.camera, kinds[kind]):
-                init_cam = initial.camera
-        if fixed_shape is not None:
-            p0[:setup.n_shape] = fixed_shape
-        res = _fit_camera(setup, f, options, kind, image_size, warns, p0, init_cam, lambda_eff)
-    camera, p, history, iterations, converged, corr, lambda_used = res
+    numeric: list[str] = []
+    with checks.numeric_warnings(numeric):
+        camera, p, history, iterations, converged, proj, X, lambda_used = _solve(
+            setup, f, options, kind, image_size, initial, fixed_shape, lambda_eff)
+        d = proj - f
+        mse = float(np.mean(np.sum(d * d, axis=1)))
+        g_value, flips, flips_w = setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
+    warns, converged = checks.fit_checks(camera, X, f, proj, mse, p, image_size, converged, iterations, numeric)
     ks = setup.n_shape
-    v_hat = model.vertices + (setup.basis @ p)
-    if method.camera == "linear":
-        proj = corr  # the linear model's own 2D prediction
-        X = v_hat[setup.vertex_indices]
-    else:
-        X = _Corr.points_and_basis(corr, setup, p)[0]
-        proj = camera.project(X)
-    d = proj - f
-    mse = float(np.mean(np.sum(d * d, axis=1)))
-    g_value, flips, flips_w = setup.prior.measures(p)
-    if not converged:
-        warns.append(f"stopped after {iterations} iterations without meeting the tolerance")
     return FitResult(
         method=method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]",
         camera=camera,
@@ -910,7 +1075,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         e_flip=flips,
         e_flipw=flips_w,
         mse_px2=mse,
-        reprojection_rmse_px=math.sqrt(mse),
+        reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
         prior=g_value,
         cost_history=tuple(history),
         iterations=iterations,
@@ -919,17 +1084,56 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         lambda_t=options.lambda_t if method.prior else 0.0,
         lambda_t_effective=lambda_used,
         lambda_c=options.lambda_c,
-        v_hat=v_hat,
+        v_hat=model.vertices + (setup.basis @ p),
         triangles=model.triangles,
         contour=options.contour,
-        warnings=tuple(warns),
+        fit_warnings=tuple(warns),
         model_points=X,
-        image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
+        image_size=image_size,
         focal_length=options.focal_length,
     )
 
 
-def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, warns,
+def _solve(setup: FitSetup, f: np.ndarray, options: FitOptions, kind: str, image_size, initial, fixed_shape,
+           lambda_eff: float):
+    """Run the method from its start (zeros, a fixed shape, or the warm start ``initial``).
+
+    Returns
+    -------
+    camera, p, history, iterations, converged, proj (M, 2), X (M, 3), lambda_used
+        The fitted camera and parameters, the cost history, the projected feature points,
+        their model points, and the prior weight the result was fitted with.
+    """
+    method = setup.method
+    K = setup.basis.shape[2]
+    p0 = np.zeros(K)
+    if method.camera == "linear":
+        if fixed_shape is not None:
+            p0[:setup.n_shape] = fixed_shape
+        # proj: the linear model's own 2D prediction
+        camera, p, history, iterations, converged, proj, lambda_used = _fit_linear(setup, f, options, p0)
+        X = (setup.model.vertices + (setup.basis @ p))[setup.vertex_indices]
+        return camera, p, history, iterations, converged, proj, X, lambda_used
+    init_cam = None
+    if initial is not None:
+        p0[:setup.n_shape] = initial.shape
+        p0[setup.n_shape:] = initial.animation
+        keep = np.zeros(K, dtype=bool)
+        keep[setup.free] = True
+        p0[~keep] = 0.0
+        kinds = {"projective": cams.ProjectiveCamera, "weak": cams.WeakPerspectiveCamera,
+                 "pinhole": cams.PinholeCamera}
+        if isinstance(initial.camera, kinds[kind]):
+            init_cam = initial.camera
+    if fixed_shape is not None:
+        p0[:setup.n_shape] = fixed_shape
+    camera, p, history, iterations, converged, corr, lambda_used = _fit_camera(
+        setup, f, options, kind, image_size, p0, init_cam, lambda_eff)
+    X = _Corr.points_and_basis(corr, setup, p)[0]
+    return camera, p, history, iterations, converged, camera.project(X), X, lambda_used
+
+
+def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size,
                 p0: np.ndarray, initial_camera=None, lambda_eff: float = 0.0):
     """Alternating (camera ↔ subsets) or joint (Ahlberg) fit with a real camera."""
     method = setup.method
@@ -945,6 +1149,8 @@ def _fit_camera(setup: FitSetup, f, options: FitOptions, kind: str, image_size, 
                             hinge_weight=options.prior_hinge_weight)
     solver = _Solver(setup, f, lambda_eff, corr, camera, p, term)
     solver.sweeps = options.sweeps
+    if kind == "pinhole" and options.focal_length is None:
+        solver.focal_range = checks.focal_bounds(image_size, f)
     history = [solver.cost()]
     converged = False
     it = 0

@@ -404,6 +404,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         outputs["overlay"] = str(path)
     for k, face in enumerate(fit.faces):
         r = face.result
+        if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+            continue
         tri = model.triangles if model is not None else r.triangles
         for ext in meshes:
             path = out_dir / f"{stem}_face{k}.{ext}"
@@ -661,14 +663,13 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
         row["e_flip"] = None
         return row
     r = face.result
-    cam = r.pose_camera if r.pose_camera is not None else r.camera
-    pose = cam.pose_dict()
+    pose = r.pose_dict() or {}  # no head pose: NaN pose columns
     t = list(np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()) + [np.nan]
     row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
                confidence=np.nan if face.confidence is None else face.confidence,
-               yaw_deg=pose.get("yaw"), pitch_deg=pose.get("pitch"), roll_deg=pose.get("roll"),
+               yaw_deg=pose.get("yaw", np.nan), pitch_deg=pose.get("pitch", np.nan), roll_deg=pose.get("roll", np.nan),
                tx=t[0], ty=t[1], tz=t[2],
-               scale_or_focal=pose.get("scale", pose.get("focal_length")),
+               scale_or_focal=pose.get("scale", pose.get("focal_length", np.nan)),
                e_flip=int(r.e_flip), e_flipw=r.e_flipw,
                reprojection_rmse_px=r.reprojection_rmse_px)
     s = r.shape if shape is None else shape

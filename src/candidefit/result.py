@@ -2,6 +2,12 @@
 
 Data flows one way: landmarks → :func:`candidefit.fitting.fit_landmarks` → :class:`FitResult`
 → outputs (JSON, meshes, overlays, tables).
+
+What an output should check: :attr:`FitResult.finite` (False: NaN/inf somewhere, the result is
+not usable; a command should report the input as failed), :attr:`FitResult.pose_camera` (None:
+no head pose, then :meth:`FitResult.pose_dict` is None and :meth:`FitResult.camera_vertices`
+raises :class:`~candidefit.errors.FitError`; ``v_hat`` is the mesh in model coordinates), and
+:attr:`FitResult.warnings` (codes in :data:`candidefit.checks.WARNING_CODES`).
 """
 
 from __future__ import annotations
@@ -12,7 +18,10 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["FitResult"]
+from .checks import FitWarning, numeric_warnings, pose_checks
+from .errors import CandidefitError, FitError
+
+__all__ = ["FitResult", "FitWarning"]
 
 
 def _clean(x):
@@ -75,13 +84,15 @@ class FitResult:
         contour points move to other outline edges; the result is the lowest-cost state.
     iterations : int
     converged : bool
+        The fit met its tolerance and every value is finite.
     time_s : float
         Wall time of the fit.
     lambda_t, lambda_c : float
     lambda_t_effective : float
         The prior weight actually used (``λ_t`` scaled to the face size, see
         :func:`candidefit.fitting.effective_lambda`).
-    warnings : tuple of str
+    fit_warnings : tuple of FitWarning
+        The warnings of the fit itself (see :attr:`warnings`, which adds the head pose's).
     v_hat : ndarray (N, 3)
         Deformed model ``v̂ = v̄ + S·s + A·a`` (model coordinates).
     triangles : ndarray (T, 3)
@@ -123,28 +134,21 @@ class FitResult:
     v_hat: np.ndarray = field(repr=False)
     triangles: np.ndarray = field(repr=False)
     contour: str = "fixed"
-    warnings: tuple[str, ...] = ()
+    fit_warnings: tuple[FitWarning, ...] = ()
     model_points: np.ndarray | None = field(default=None, repr=False)
     image_size: tuple[int, int] | None = None
     focal_length: float | None = None
 
     # --- derived outputs ----------------------------------------------------------------------
     @cached_property
-    def pose_camera(self):
-        """The calibrated pinhole camera that gives the head pose.
-
-        For a pinhole fit, the camera itself. Otherwise a rigid pinhole pose fitted to the fitted
-        model points and the feature points (:func:`candidefit.cameras.estimate_pinhole`), with
-        the given focal length, or ``max(width, height)`` of the image when none was given
-        (about a 53° field of view), and the principal point at the image centre. A general
-        projective camera's own RQ decomposition is no head pose: its 11 degrees of freedom
-        absorb shape and can mirror depth (it is still in ``camera`` of :meth:`to_dict`).
-        None when no pose can be found.
-        """
+    def _pose(self) -> tuple:
+        """(pose camera or None, why there is none, RuntimeWarning messages of the estimate)."""
         from .cameras import PinholeCamera, estimate_pinhole
 
         if isinstance(self.camera, PinholeCamera):
-            return self.camera
+            return self.camera, None, []
+        if not self.finite:
+            return None, "the fit is not finite", []
         if self.image_size is not None:
             w, h = self.image_size
             pp = ((w - 1) / 2.0, (h - 1) / 2.0)
@@ -152,16 +156,71 @@ class FitResult:
         else:  # no image: assume a face that fills about a quarter of the frame, centred
             pp = tuple(self.landmarks.mean(axis=0))
             f = self.focal_length or 4.0 * float(np.ptp(self.landmarks, axis=0).max())
+        numeric: list[str] = []
         try:
-            return estimate_pinhole(self.model_points, self.landmarks, focal_length=f, principal_point=pp)
-        except Exception:  # noqa: BLE001 - a degenerate configuration has no pose; the fit stands
-            return None
+            with numeric_warnings(numeric):
+                cam = estimate_pinhole(self.model_points, self.landmarks, focal_length=f, principal_point=pp)
+        except (CandidefitError, np.linalg.LinAlgError, ValueError) as exc:  # degenerate: no pose; the fit stands
+            depth = float(np.ptp(self.model_points[:, 2]))
+            return None, (f"a pinhole camera of focal length {f:.4g} px does not fit the fitted model points "
+                          f"(depth extent {depth:.3g} model units; the neutral face's feature points span about 0.5): {exc}"), numeric
+        return cam, None, numeric
+
+    @property
+    def pose_camera(self):
+        """The calibrated pinhole camera that gives the head pose, or None.
+
+        For a pinhole fit, the camera itself. Otherwise a rigid pinhole pose fitted to the fitted
+        model points and the feature points (:func:`candidefit.cameras.estimate_pinhole`), with
+        the given focal length, or ``max(width, height)`` of the image when none was given
+        (about a 53° field of view), and the principal point at the image centre. A general
+        projective camera's own RQ decomposition is no head pose: its 11 degrees of freedom
+        absorb shape and can mirror depth (it is still in ``camera`` of :meth:`to_dict`).
+        None when no pose can be found (:attr:`pose_error` says why; :attr:`warnings` has a
+        ``no_head_pose`` entry).
+        """
+        return self._pose[0]
+
+    @property
+    def pose_error(self) -> str | None:
+        """Why there is no head pose (None when there is one)."""
+        return self._pose[1]
+
+    @property
+    def has_pose(self) -> bool:
+        """Whether a head pose was found (:attr:`pose_camera` is not None)."""
+        return self._pose[0] is not None
 
     def pose_dict(self) -> dict | None:
         """Head pose of :attr:`pose_camera` (yaw/pitch/roll degrees, rotation, translation,
-        focal length), or None."""
+        focal length), or None when there is no head pose."""
         cam = self.pose_camera
         return None if cam is None else cam.pose_dict()
+
+    @cached_property
+    def warnings(self) -> tuple[FitWarning, ...]:
+        """Every warning: the fit's (:attr:`fit_warnings`) and the head pose's (``no_head_pose``,
+        ``face_turned_away``), each a :class:`~candidefit.checks.FitWarning` ``"code: message"``
+        with a code of :data:`~candidefit.checks.WARNING_CODES`. Estimates the head pose."""
+        return tuple(self.fit_warnings) + tuple(pose_checks(self.pose_dict(), self.pose_error, self._pose[2]))
+
+    @property
+    def warning_codes(self) -> tuple[str, ...]:
+        """The codes of :attr:`warnings`, in order."""
+        return tuple(w.code for w in self.warnings)
+
+    @cached_property
+    def finite(self) -> bool:
+        """Whether every value of the result (camera, parameters, mesh, projected points, errors)
+        is finite. A result that is not has ``converged`` False and a ``non_finite`` warning, and
+        must not be used (the command line reports its input as failed)."""
+        try:
+            P = np.asarray(self.camera.matrix, dtype=float)
+        except Exception:  # noqa: BLE001 - a camera that cannot form its matrix is not finite
+            return False
+        arrays = (P, self.shape, self.animation, self.v_hat, self.projected_landmarks,
+                  [self.mse_px2, self.reprojection_rmse_px])
+        return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
 
     def shape_dict(self) -> dict[str, float]:
         """Shape parameters by unit name."""
@@ -176,16 +235,21 @@ class FitResult:
         return self.camera.project(self.v_hat)
 
     def camera_vertices(self) -> np.ndarray:
-        """The deformed mesh in camera coordinates (N, 3): ``R·v̂ + t`` of the pose camera.
+        """The deformed mesh in camera coordinates (N, 3): ``R·v̂ + t`` of the head pose's
+        pinhole camera (:attr:`pose_camera`), in model units (OpenCV axes: x right, y down,
+        z forward).
 
-        For a projective camera this uses the nearest pinhole camera (``pose_camera``); for
-        weak perspective, the rotated model scaled to pixels (z up to an unknown offset).
+        Raises
+        ------
+        FitError
+            When there is no head pose (:attr:`has_pose` False; :attr:`pose_error` says why).
+            A caller writing meshes checks :attr:`has_pose` first and falls back to ``v_hat``
+            (model coordinates) or skips the mesh.
         """
-        cam = self.pose_camera if self.pose_camera is not None else self.camera
-        rotated = self.v_hat @ cam.R.T
-        if np.size(cam.t) == 3:  # pinhole: model units, camera frame
-            return rotated + cam.t
-        return cam.scale * rotated + np.r_[cam.t, 0.0]  # weak perspective: pixels
+        cam = self.pose_camera
+        if cam is None:
+            raise FitError(f"no head pose, so no mesh in camera coordinates: {self.pose_error}")
+        return self.v_hat @ cam.R.T + cam.t
 
     def to_dict(self) -> dict:
         """The JSON form (plain types only)."""
@@ -223,6 +287,8 @@ class FitResult:
             "lambda_t_effective": float(self.lambda_t_effective),
             "lambda_c": float(self.lambda_c),
             "contour": self.contour,
-            "warnings": list(self.warnings),
+            "finite": self.finite,
+            "warnings": [str(w) for w in self.warnings],
+            "warning_codes": list(self.warning_codes),
         }
         return _clean(d)

@@ -1,0 +1,339 @@
+"""Robustness of the fit layer: what fit_landmarks refuses, and the sanity checks every fit gets.
+
+Each test is one case of the audit (issue 8): the input that crashed or passed silently, and the
+behaviour it has now.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+
+from candidefit import cameras as cams
+from candidefit import fitting
+from candidefit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
+from candidefit.errors import FitError, InputError
+from candidefit.fitting import METHODS, fit_landmarks
+from candidefit.landmarks import get_scheme, read_landmarks
+from candidefit.result import FitResult
+from candidefit.synthetic import SyntheticConfig, generate_faces
+
+IMAGE_0010 = (1280, 1024)
+EINSTEIN = (817, 1024)
+
+
+@pytest.fixture(scope="module")
+def scheme(model):
+    return get_scheme("ibug68", model)
+
+
+@pytest.fixture(scope="module")
+def pts(shared_dir):
+    """The two annotated photos' 68 points and image sizes."""
+    return {"image_0010": (read_landmarks(shared_dir / "images" / "image_0010.pts"), IMAGE_0010),
+            "einstein": (read_landmarks(shared_dir / "images" / "einstein.pts"), EINSTEIN)}
+
+
+@pytest.fixture(scope="module")
+def f10(pts):
+    return pts["image_0010"][0]
+
+
+def _codes(r: FitResult) -> set[str]:
+    return set(r.warning_codes)
+
+
+def _no_runtime_warning(fn, *a, **k):
+    """Call fn, failing if a RuntimeWarning escapes."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fn(*a, **k)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# good fits carry no warning
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_annotated_photos_fit_without_warnings(model, pts, method):
+    for name, (f, size) in pts.items():
+        r = fit_landmarks(f, "ibug68", model, image_size=size, method=method)
+        assert r.warnings == () and r.finite and r.converged and r.has_pose, (name, r.warnings)
+        assert r.camera_vertices().shape == (model.n_vertices, 3)
+
+
+def test_annotated_photos_pinhole_fits_without_warnings(model, pts):
+    for name, (f, size) in pts.items():
+        r = fit_landmarks(f, "ibug68", model, image_size=size, camera="pinhole")
+        lo, hi = FOCAL_RANGE[0] * max(size), FOCAL_RANGE[1] * max(size)
+        assert r.warnings == () and lo < r.camera.focal_length < hi, (name, r.warnings)
+
+
+def test_synthetic_faces_fit_without_warnings(model, scheme):
+    """Faces of the evaluation protocol at its largest noise (4 px), every method: no warning."""
+    faces = generate_faces(model, scheme, 3, seed=11, config=SyntheticConfig())
+    for face in faces:
+        for noise in (4.0,):
+            for method in METHODS:
+                r = fit_landmarks(face.landmarks_at(noise), scheme, model, image_size=face.image_size,
+                                  method=method, contour="fixed")
+                assert r.warnings == (), (face.index, noise, method, r.warnings)
+
+
+# ---------------------------------------------------------------------------------------------
+# no head pose: reported, never a crash
+# ---------------------------------------------------------------------------------------------
+
+def _random_points(seed, n=68, size=400):
+    return np.random.default_rng(seed).uniform(0, size, (n, 2))
+
+
+def test_no_head_pose_is_a_warning_and_camera_vertices_raise_fit_error(model, f10):
+    # fitted model points 50 times too deep (as DLT-S gives on obama.jpg): no pinhole pose fits
+    good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
+    deep = dataclasses.replace(good, model_points=good.model_points * [1.0, 1.0, 50.0])
+    for r in (deep, fit_landmarks(_random_points(0), "ibug68", model, image_size=(400, 400), method="DLT-S")):
+        assert r.pose_camera is None and r.pose_dict() is None and not r.has_pose
+        assert "no_head_pose" in _codes(r) and "focal length" in r.pose_error
+        with pytest.raises(FitError, match="no head pose"):
+            r.camera_vertices()
+        d = r.to_dict()
+        assert d["pose"] is None and "no_head_pose" in d["warning_codes"]
+        json.dumps(d, allow_nan=False)
+
+
+@pytest.mark.slow
+def test_obama_biden_dlt_s_do_not_crash(model, shared_dir, tmp_path):
+    """The audit's `candidefit fit obama.jpg biden.jpg --method DLT-S`: a pose failure is a
+    warning, and the face gets no camera-coordinate mesh."""
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.detect import DlibDetector
+    from candidefit.pipeline import fit_image, write_outputs
+
+    det = DlibDetector()
+    poses = {}
+    for name in ("obama.jpg", "biden.jpg"):
+        fit = fit_image(shared_dir / "images" / name, det, model=model, method="DLT-S")
+        r = fit.faces[0].result
+        assert r.finite
+        poses[name] = r.has_pose
+        if r.has_pose:
+            assert r.camera_vertices().shape == (model.n_vertices, 3)
+        else:
+            assert "no_head_pose" in _codes(r)
+            with pytest.raises(FitError):
+                r.camera_vertices()
+        d = write_outputs(fit, tmp_path, model=model)
+        assert len(d["outputs"]["meshes"]) == (2 if r.has_pose else 0)
+        assert json.loads((tmp_path / f"{name[:-4]}.json").read_text())["faces"][0]["pose"] == d["faces"][0]["pose"]
+    assert poses["biden.jpg"]  # (obama.jpg had none with the solver of Dec 2026: DLT-S made it 11 units deep)
+
+
+# ---------------------------------------------------------------------------------------------
+# implausible fits are flagged
+# ---------------------------------------------------------------------------------------------
+
+def test_random_points_have_a_large_reprojection_error(model, scheme):
+    for seed in range(2):
+        for method in ("DLT-S-lambda", "A6-WP"):
+            r = fit_landmarks(_random_points(seed), scheme, model, image_size=(400, 400), method=method)
+            assert "large_reprojection_error" in _codes(r), (seed, method)
+
+
+def test_landmarks_far_outside_the_image(model, f10):
+    r = fit_landmarks(f10 + 5000.0, "ibug68", model, image_size=IMAGE_0010)
+    assert "landmarks_outside_image" in _codes(r)
+    w = next(w for w in r.warnings if w.code == "landmarks_outside_image")
+    assert w.message.startswith("68 of 68") or w.message.split()[0] == str(len(r.landmarks))
+    # inside (the annotated face): none
+    assert "landmarks_outside_image" not in _codes(fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010))
+
+
+def test_mirrored_points_face_turned_away(model, f10):
+    mirrored = f10.copy()
+    mirrored[:, 0] = IMAGE_0010[0] - 1 - mirrored[:, 0]  # x mirrored, same point order
+    r = fit_landmarks(mirrored, "ibug68", model, image_size=IMAGE_0010)
+    assert abs(r.pose_dict()["yaw"]) > 90 and "face_turned_away" in _codes(r)
+
+
+def test_pinhole_focal_length_is_bounded(model, scheme):
+    """An orthographic view leaves the focal length undetermined: it stops at 30·max(w, h)."""
+    cam = cams.WeakPerspectiveCamera(cams.axis_angle_from_euler(20, -5, 3), 150.0, [320, 240])
+    f = np.full((68, 2), np.nan)
+    f[scheme.point_indices] = cam.project(model.vertices)[scheme.vertex_indices]
+    r = fit_landmarks(f, scheme, model, image_size=(640, 480), camera="pinhole")
+    assert r.camera.focal_length == pytest.approx(FOCAL_RANGE[1] * 640)
+    assert _codes(r) == {"camera_degenerate"} and "focal length" in r.warnings[0]
+    # with the focal length given there is nothing to run away
+    r2 = fit_landmarks(f, scheme, model, image_size=(640, 480), camera="pinhole", focal_length=5000.0)
+    assert r2.camera.focal_length == 5000.0 and "camera_degenerate" not in _codes(r2)
+
+
+def test_non_finite_result_is_not_converged(model, f10, monkeypatch):
+    real = fitting._solve
+
+    def broken(*a, **k):
+        camera, p, history, it, conv, proj, X = real(*a, **k)
+        return camera, p * np.nan, history, it, True, proj * np.nan, X
+
+    monkeypatch.setattr(fitting, "_solve", broken)
+    r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
+    assert not r.converged and not r.finite and "non_finite" in _codes(r)
+    assert not r.has_pose and r.pose_error == "the fit is not finite"
+    d = r.to_dict()
+    assert d["finite"] is False and d["converged"] is False
+    json.dumps(d, allow_nan=False)
+
+
+def test_runtime_warnings_become_result_warnings(model, f10, monkeypatch):
+    real = fitting._solve
+
+    def noisy(*a, **k):
+        np.float64(1e308) * 10.0  # overflow: a RuntimeWarning inside the fit
+        return real(*a, **k)
+
+    monkeypatch.setattr(fitting, "_solve", noisy)
+    r = _no_runtime_warning(fit_landmarks, f10, "ibug68", model, image_size=IMAGE_0010)
+    assert r.finite and "numerical_warning" in _codes(r)
+    assert "overflow" in next(w for w in r.warnings if w.code == "numerical_warning").message
+
+
+def test_warnings_are_coded_strings(model, f10):
+    r = fit_landmarks(f10 + 5000.0, "ibug68", model, image_size=IMAGE_0010)
+    assert r.warnings and all(isinstance(w, FitWarning) and isinstance(w, str) for w in r.warnings)
+    for w in r.warnings:
+        assert w.code in WARNING_CODES and str(w) == f"{w.code}: {w.message}"
+        assert pickle.loads(pickle.dumps(w)) == w and pickle.loads(pickle.dumps(w)).code == w.code
+    d = r.to_dict()
+    assert d["warnings"] == [str(w) for w in r.warnings] and d["warning_codes"] == list(r.warning_codes)
+    with pytest.raises(ValueError):
+        FitWarning("no_such_code", "x")
+
+
+def test_not_converged_is_coded(model, f10):
+    r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010, max_iterations=1, tol=0.0)
+    assert not r.converged and "not_converged" in _codes(r) and r.finite
+
+
+# ---------------------------------------------------------------------------------------------
+# what the library refuses
+# ---------------------------------------------------------------------------------------------
+
+def _refused(param, match, *a, **k):
+    with pytest.raises(InputError, match=match) as e:
+        fit_landmarks(*a, **k)
+    assert e.value.param == param, (e.value.param, str(e.value))
+    return e.value
+
+
+def test_tiny_and_huge_coordinates(model, f10):
+    _refused("landmarks", r"span only 1\.1e-198 px", f10 * 1e-200, "ibug68", model)
+    _refused("landmarks", r"within ±1e\+06 px", f10 + 6e9, "ibug68", model)
+    big = f10.copy()
+    big[0] = 1e8
+    _refused("landmarks", r"point\(s\) \[0\]", big, "ibug68", model)
+    # a face of 0.1 px in pixel coordinates still fits, to the same relative error
+    r0 = fit_landmarks(f10, "ibug68", model, method="A6-WP")
+    small = fit_landmarks((f10 - f10.mean(0)) * 1e-3, "ibug68", model, method="A6-WP")
+    assert small.reprojection_rmse_px / 1e-3 == pytest.approx(r0.reprojection_rmse_px, rel=1e-6)
+
+
+def test_degenerate_geometry_messages_name_the_check(model, f10):
+    line = f10.copy()
+    line[:, 1] = 100.0
+    e = _refused("landmarks", "one line", line, "ibug68", model)
+    assert "check 'collinear'" in str(e)
+    # one far point makes the others look like a dot: the message names that point
+    outlier = (f10 - f10.mean(0)) * 1e-3
+    outlier[30] = [9e5, 9e5]
+    e = _refused("landmarks", "landmark 30 at", outlier, "ibug68", model)
+    assert "degenerate" in str(e) and "check 'collinear'" in str(e)
+
+
+@pytest.mark.parametrize("dtype, what", [
+    (complex, "complex"), (str, "strings"), (object, "objects"), (bool, "booleans"),
+    (np.int8, "8-bit"), (np.uint8, "8-bit")])
+def test_landmarks_of_the_wrong_type(model, f10, dtype, what):
+    _refused("landmarks", what, f10.astype(dtype) if dtype is not bool else f10 > 300, "ibug68", model)
+
+
+def test_landmarks_none_ragged_wrong_shape_inf_few(model, f10, scheme):
+    _refused("landmarks", "objects", [[None, None]] * 68, "ibug68", model)
+    _refused("landmarks", "numeric array", [[1.0, 2.0], [3.0]] * 34, "ibug68", model)
+    _refused("landmarks", r"\(M, 2\)", f10.ravel(), "ibug68", model)
+    _refused("landmarks", "68", f10[:60], "ibug68", model)
+    inf = f10.copy()
+    inf[5, 1] = np.inf
+    _refused("landmarks", "infinite", inf, "ibug68", model)
+    few = np.full_like(f10, np.nan)
+    few[scheme.point_indices[:5]] = f10[scheme.point_indices[:5]]
+    _refused("landmarks", "NaN", few, "ibug68", model)
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.int32, np.int64, np.uint16, np.float32])
+def test_wide_integer_and_float32_landmarks_fit(model, f10, dtype):
+    r = fit_landmarks(np.round(f10).astype(dtype), "ibug68", model, image_size=IMAGE_0010)
+    ref = fit_landmarks(np.round(f10).astype(float), "ibug68", model, image_size=IMAGE_0010)
+    assert r.mse_px2 == pytest.approx(ref.mse_px2, rel=1e-6) and r.warnings == ()
+
+
+def test_bad_initial_fixed_shape_image_size_model(model, f10):
+    good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
+    nan = dataclasses.replace(good, shape=np.full(14, np.nan))
+    _refused("initial", "NaN", f10, "ibug68", model, initial=nan)
+    _refused("initial", "FitResult", f10, "ibug68", model, initial={"shape": [0] * 14})
+    _refused("initial", "parameters", f10, "ibug68", model, initial=dataclasses.replace(good, shape=np.zeros(3)))
+    _refused("fixed_shape", "14 finite", f10, "ibug68", model, fixed_shape=[np.nan] * 14)
+    _refused("fixed_shape", "complex", f10, "ibug68", model, fixed_shape=np.zeros(14, complex))
+    for size in [(0, 480), (640.5, 480), (np.nan, 480), ("640", "480"), (640,), (True, 480)]:
+        _refused("image_size", "image_size", f10, "ibug68", model, image_size=size)
+    assert fit_landmarks(f10, "ibug68", model, image_size=np.array([1280, 1024])).image_size == IMAGE_0010
+    _refused("model", "CandideModel", f10, "ibug68", "candide3.wfm")
+
+
+@pytest.mark.parametrize("option, value, match", [
+    ("lambda_t", 1e308, r"lambda_t must be a number in \[0, 1e\+06\]"),
+    ("lambda_t", -1.0, "lambda_t"),
+    ("lambda_t", float("nan"), "lambda_t must be a finite"),
+    ("lambda_t", "10", "lambda_t must be a real number"),
+    ("lambda_c", 0.0, "lambda_c"),
+    ("lambda_c", True, "lambda_c must be a real number"),
+    ("camera", "fisheye", "camera must be"),
+    ("contour", "sliding", "contour must be"),
+    ("focal_length", -5.0, "focal_length"),
+    ("focal_length", complex(1, 1), "focal_length must be a real number"),
+    ("principal_point", (1.0,), "principal_point"),
+    ("max_iterations", 0, "max_iterations"),
+    ("max_iterations", 2.5, "max_iterations"),
+    ("sweeps", 10**9, "sweeps"),
+    ("tol", -1.0, "tol"),
+    ("scale_invariant", "yes", "scale_invariant"),
+    ("correlation", "partial", "correlation"),
+    ("foo", 1, "unknown option 'foo'"),
+])
+def test_bad_options_name_the_parameter(model, f10, option, value, match):
+    _refused(option, match, f10, "ibug68", model, **{option: value})
+
+
+def test_lambda_t_at_its_maximum_still_fits(model, f10):
+    r = fit_landmarks(f10, "ibug68", model, lambda_t=fitting.LAMBDA_T_MAX)
+    assert r.finite and r.e_flip == 0 and np.isfinite(r.cost_history).all()
+
+
+def test_input_error_param_maps_to_a_flag():
+    from candidefit.cli_common import cli_message
+
+    e = InputError("lambda_t must be a number in [0, 1e+06], got -1.0", param="lambda_t")
+    assert cli_message(e) == "--lambda must be a number in [0, 1e+06], got -1.0"
+    assert cli_message(InputError("lambda_c must be in (0, 1]", param="lambda_c")).startswith("--lambda-c must")
+    assert cli_message(InputError("bad file", "x.pts", 3)) == "x.pts:3: bad file"
+    again = pickle.loads(pickle.dumps(e))
+    assert again.param == "lambda_t" and str(again) == str(e)
