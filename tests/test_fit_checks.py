@@ -181,8 +181,8 @@ def test_non_finite_result_is_not_converged(model, f10, monkeypatch):
     real = fitting._solve
 
     def broken(*a, **k):
-        camera, p, history, it, conv, proj, X = real(*a, **k)
-        return camera, p * np.nan, history, it, True, proj * np.nan, X
+        camera, p, history, it, conv, proj, X, lam = real(*a, **k)
+        return camera, p * np.nan, history, it, True, proj * np.nan, X, lam
 
     monkeypatch.setattr(fitting, "_solve", broken)
     r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
