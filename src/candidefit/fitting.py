@@ -930,17 +930,21 @@ def _check_image_size(image_size) -> tuple[int, int] | None:
 
 
 def _check_initial(initial, model: CandideModel) -> None:
-    """A warm start must be a finite FitResult of this model's parameter count."""
+    """A warm start must be a finite FitResult of this model's parameter count (or any object
+    with ``shape``, ``animation`` and ``camera``, the camera None or a finite camera)."""
     if initial is None:
         return
-    if not isinstance(initial, FitResult):
+    if not all(hasattr(initial, a) for a in ("shape", "animation", "camera")):
         raise InputError(f"initial must be a FitResult (a previous fit), got {type(initial).__name__}",
                          param="initial")
     shape, anim = _real_array(initial.shape, "initial"), _real_array(initial.animation, "initial")
     if shape.shape != (model.n_shape_units,) or anim.shape != (model.n_animation_units,):
         raise InputError(f"initial has {shape.size} shape and {anim.size} animation parameters; the model has "
                          f"{model.n_shape_units} and {model.n_animation_units}", param="initial")
-    if not (np.all(np.isfinite(shape)) and np.all(np.isfinite(anim)) and initial.finite):
+    matrix = getattr(initial.camera, "matrix", None)  # a camera of another kind is not used
+    cam_ok = matrix is None or bool(np.all(np.isfinite(np.asarray(matrix, dtype=float))))
+    if not (np.all(np.isfinite(shape)) and np.all(np.isfinite(anim)) and cam_ok
+            and getattr(initial, "finite", True)):
         raise InputError("initial contains NaN or infinite values (a failed fit cannot be a warm start)",
                          param="initial")
 
