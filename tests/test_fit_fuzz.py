@@ -21,6 +21,7 @@ from candidefit.checks import WARNING_CODES
 from candidefit.errors import FitError, InputError
 from candidefit.fitting import METHODS, fit_landmarks
 from candidefit.landmarks import read_landmarks
+from candidefit.prior import PRIORS
 from candidefit.result import FitResult
 
 FUZZ = settings(max_examples=200, deadline=None, derandomize=True, database=None,
@@ -42,6 +43,9 @@ OPTIONS = {
     "tol": (st.floats(0.0, 0.5), st.sampled_from(BAD_NUMBERS + [2.0])),
     "sweeps": (st.integers(1, 2), st.sampled_from([0, 10**9])),
     "camera_in_blocks": (st.booleans(), st.sampled_from(["no", None])),
+    "prior": (st.sampled_from(sorted(PRIORS)), st.sampled_from(["smooth", 1])),
+    "prior_angle": (st.one_of(st.none(), st.floats(1.0, 90.0)), st.sampled_from(BAD_NUMBERS + [0.0, 120.0])),
+    "lambda_floor": (st.one_of(st.none(), st.floats(0.0, 10.0)), st.sampled_from(BAD_NUMBERS)),
     "unknown_option": (st.nothing(), st.just(1)),
 }
 BAD_SIZES = [(0, 10), (np.nan, 5), "big", (640,), (1.5, 2.0)]
