@@ -6,9 +6,10 @@ when the head pose is estimated) and each problem becomes one :class:`FitWarning
 ``"code: message"`` with a stable short ``code`` from :data:`WARNING_CODES`.
 
 The thresholds were measured (see docs/estimator.md, "Sanity checks"): no fit of the default
-synthetic evaluation and no fit of the annotated or dlib-detected demo photos triggers
-``large_reprojection_error``, ``landmarks_outside_image``, ``camera_degenerate`` or
-``face_turned_away``.
+evaluation (synthetic with its sweeps, annotated and dlib-detected photos; 7,754 fits) triggers
+``large_reprojection_error``, ``landmarks_outside_image`` or ``camera_degenerate``, and no
+DLT-S-λ fit at the default ``λ_t`` any warning; ``no_head_pose`` and ``face_turned_away`` are
+raised only for meshes that the variants without prior fitted implausibly deep or folded.
 """
 
 from __future__ import annotations
@@ -54,8 +55,8 @@ WARNING_CODES: dict[str, str] = {
 #: How far (fraction of the image's larger side) a feature point may lie outside the image.
 OUTSIDE_MARGIN = 0.10
 #: Largest RMS reprojection error, as a fraction of the feature points' RMS radius. Measured:
-#: at most 0.11 over every method on the demo photos, 0.05 on the synthetic evaluation (4 px
-#: noise); random points give about 1.
+#: at most 0.11 over every method on the demo photos, 0.14 over the synthetic evaluation with
+#: its sweeps (A6-WP); random points give about 1.
 MAX_RMSE_RATIO = 0.25
 #: Plausible pinhole focal lengths, in units of the image's larger side (fields of view of
 #: about 2° to 160°); the pinhole fit keeps the estimated focal length inside.

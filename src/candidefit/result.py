@@ -213,7 +213,7 @@ class FitResult:
     def finite(self) -> bool:
         """Whether every value of the result (camera, parameters, mesh, projected points, errors)
         is finite. A result that is not has ``converged`` False and a ``non_finite`` warning, and
-        must not be used (the command line reports its input as failed)."""
+        must not be used (a command should report its input as failed)."""
         try:
             P = np.asarray(self.camera.matrix, dtype=float)
         except Exception:  # noqa: BLE001 - a camera that cannot form its matrix is not finite
