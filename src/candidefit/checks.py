@@ -9,7 +9,8 @@ The thresholds were measured (see docs/estimator.md, "Sanity checks"): no fit of
 evaluation (synthetic with its sweeps, annotated and dlib-detected photos; 7,754 fits) triggers
 ``large_reprojection_error``, ``landmarks_outside_image`` or ``camera_degenerate``, and no
 DLT-S-λ fit at the default ``λ_t`` any warning; ``no_head_pose`` and ``face_turned_away`` are
-raised only for meshes that the variants without prior fitted implausibly deep or folded.
+raised only for meshes fitted implausibly deep or folded (the variants without prior, and
+DLT-S-λ at ``λ_t`` = 0.1 on obama.jpg).
 """
 
 from __future__ import annotations
