@@ -135,14 +135,16 @@ def test_jaw_option_chooses_the_synthetic_protocol(capsys):
     (["--data", "video"], "--data"),
     (["--landmarks", "ibug49"], "--landmarks"),
     (["--jobs", "0"], "--jobs"),
+    (["--seed", "-1"], "--seed"),
     (["--data", "real", "--images", "/nonexistent/dir"], "--images"),
     (["--jaw", "chin"], "jaw"),
 ])
 def test_bad_options_refused_with_one_line(args, option, capsys):
-    with pytest.raises(InputError) as exc:
-        _run_cli(args, capsys)
-    msg = str(exc.value)
-    assert option in msg and "\n" not in msg
+    from candidefit.cli import main
+
+    assert main(["evaluate", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("candidefit: error: ") and option in err, err
 
 
 def test_failing_fits_are_counted_not_dropped(model):
@@ -314,3 +316,70 @@ def test_folder_without_any_face_is_refused(model, tmp_path):
     with pytest.raises(InputError) as exc:
         real_faces(tmp_path, get_scheme("ibug68", model), None, warn=lambda m: None)
     assert "--images" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_an_interrupted_parallel_run_terminates_its_workers(model):
+    """Ctrl-C (here: KeyboardInterrupt from the progress callback after the first face) stops a
+    jobs=2 run at once: the queued faces are cancelled and no worker process is left."""
+    import multiprocessing
+    import time
+
+    def progress(done, total):
+        raise KeyboardInterrupt
+
+    config = EvaluationConfig(trials=40, jobs=2, variants=("A6-WP",), sweeps=False)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_evaluation(config, model, progress)
+    assert time.monotonic() - t0 < 20
+    deadline = time.monotonic() + 5
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert multiprocessing.active_children() == []
+
+
+def test_sigint_is_held_back_while_workers_are_forked():
+    """Inside the block a SIGINT only is noted (no KeyboardInterrupt inside fork handlers);
+    it is delivered when the block ends."""
+    import signal
+
+    from candidefit.evaluation import _sigint_deferred
+
+    reached_end = False
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with _sigint_deferred():
+                signal.raise_signal(signal.SIGINT)
+                reached_end = True
+        assert reached_end
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def _die(task):
+    import os
+
+    os._exit(9)
+
+
+def test_a_dead_worker_is_one_error_not_a_traceback(model, monkeypatch):
+    """A worker killed mid-run (out of memory, say) ends the run with a CandidefitError (one
+    line, exit 1 on the command line) instead of concurrent.futures' BrokenProcessPool."""
+    import multiprocessing
+    import time
+
+    import candidefit.evaluation as ev
+    from candidefit.errors import CandidefitError
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the patched task reaches the workers only when they are forked")
+    monkeypatch.setattr(ev, "_run_task", _die)
+    config = EvaluationConfig(trials=4, jobs=2, variants=("A6-WP",), sweeps=False)
+    with pytest.raises(CandidefitError, match="worker process died"):
+        run_evaluation(config, model)
+    deadline = time.monotonic() + 5
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert multiprocessing.active_children() == []

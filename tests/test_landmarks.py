@@ -328,7 +328,7 @@ def test_unknown_extension_and_missing_file(tmp_path):
     with pytest.raises(InputError, match="unknown landmark file type '.txt'") as ei:
         read_landmarks(p)
     assert ei.value.path == str(p)
-    with pytest.raises(InputError, match="cannot read") as ei:
+    with pytest.raises(InputError, match="landmark file not found") as ei:
         read_landmarks(tmp_path / "missing.pts")
     assert ei.value.path == str(tmp_path / "missing.pts")
     with pytest.raises(InputError, match="directory"):
@@ -342,3 +342,37 @@ def _mkdir(p):
 
 def test_format_pts_text():
     assert format_pts([[1.0, 2.5]]) == "version: 1\nn_points: 1\n{\n1.0 2.5\n}\n"
+
+
+def _variant(model, path, n=None, triangles=None, n_units=None):
+    """A valid model file that is not CANDIDE-3: fewer vertices, other triangles, fewer units."""
+    from candidefit.model import CandideModel, read_wfm, write_wfm
+
+    n = model.n_vertices if n is None else n
+    tri = model.triangles[np.all(model.triangles < n, axis=1)] if triangles is None else triangles
+    k = model.n_animation_units if n_units is None else n_units
+    m = CandideModel(model.vertices[:n], tri, model.shape_units[: 3 * n], model.animation_units[: 3 * n, :k],
+                     model.shape_unit_names, model.animation_unit_names[:k], model.animation_unit_fap_units[:k])
+    return read_wfm(write_wfm(m, path))
+
+
+def test_a_model_without_the_schemes_vertices_is_refused_naming_the_file(model, tmp_path):
+    small = _variant(model, tmp_path / "small.wfm", n=100)
+    with pytest.raises(InputError, match="the model has 100 vertices, but landmark scheme 'ibug68' pairs "
+                                         r"point \d+ with vertex 1\d\d") as ei:
+        get_scheme("ibug68", small)
+    assert ei.value.path == str(tmp_path / "small.wfm")
+    assert len(get_scheme("all", small)) == small.used_vertices.size  # its own vertices are fine
+    bare = _variant(model, tmp_path / "bare.wfm", triangles=np.zeros((0, 3), int))
+    with pytest.raises(InputError, match="which no triangle of the model uses") as ei:
+        get_scheme("ibug49", bare)
+    assert ei.value.path == str(tmp_path / "bare.wfm")
+    with pytest.raises(InputError, match="no triangles"):
+        get_scheme("all", bare)
+
+
+def test_unknown_unit_names_the_model_file(model, tmp_path):
+    few = _variant(model, tmp_path / "few.wfm", n_units=3)
+    with pytest.raises(InputError, match=r"unknown animation unit 'AUV3' \(the model has 3 animation units") as ei:
+        few.animation_unit_index("AUV3")
+    assert ei.value.path == str(tmp_path / "few.wfm")

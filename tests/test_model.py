@@ -431,7 +431,8 @@ def test_lookup_order(places, monkeypatch, tmp_path):
     monkeypatch.delenv(MODEL_ENV_VAR)
     assert find_model() == places["user"]
     places["user"].unlink()
-    assert find_model() == cm._repo_shared_path() == places["shared"].resolve()
+    # resolved: ../shared may be a symbolic link (a checkout beside a linked data folder)
+    assert find_model().resolve() == cm._repo_shared_path().resolve() == places["shared"].resolve()
     assert cm.load_model().equals(cm.read_wfm(places["shared"]))
 
 

@@ -210,7 +210,7 @@ def test_no_usable_face_is_an_input_error(tmp_path):
     path = _write(tmp_path, [["bad-name"] + _good_row()[1:]])
     with pytest.raises(InputError, match="no usable face"):
         read_muct(path, warn=lambda m: None)
-    with pytest.raises(InputError, match="cannot read"):
+    with pytest.raises(InputError, match="MUCT landmark file not found"):
         read_muct(tmp_path / "nope.csv")
 
 

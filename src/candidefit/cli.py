@@ -1,19 +1,25 @@
 """The ``candidefit`` command line (Typer).
 
-Every command reports user errors (:class:`~candidefit.errors.InputError`) as one line on
+Every command reports user errors (:class:`~candidefit.errors.InputError`, and the parser's
+usage errors: unknown option or command, a value of the wrong type or range) as one line on
 stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no traceback.
+:func:`main` maps the outcomes to exit statuses (0, 1 partial batch, 2 user error, 130
+interrupted) and keeps library warnings off the terminal.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from .cli_common import JsonOpt, ModelOpt, cli_message
+from .cli_common import JsonOpt, ModelOpt, cli_message, error_line, stderr_line, warning_line
 from .cli_common import print_json as _print_json
 from .errors import CandidefitError, InputError
 
@@ -104,10 +110,10 @@ def subsets(
 
 @app.command()
 def bench(
-    faces: int = typer.Option(50, "--faces", help="Number of seeded synthetic 68-point faces."),
-    seed: int = typer.Option(0, "--seed"),
+    faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
     method: Optional[list[str]] = typer.Option(None, "--method", help="Only these methods (repeatable)."),
-    repeat: int = typer.Option(3, "--repeat", help="Time each fit this many times and keep the fastest."),
+    repeat: int = typer.Option(3, "--repeat", min=1, help="Time each fit this many times and keep the fastest."),
     eos_bench: bool = typer.Option(False, "--eos", help="Also time eos fit_shape_and_pose (needs eos-py)."),
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
@@ -117,8 +123,6 @@ def bench(
     from .fitting import get_method
     from .model import load_model
 
-    if faces < 1 or repeat < 1:
-        raise InputError("--faces and --repeat must be at least 1")
     methods = [get_method(m_).name for m_ in method] if method else None
     m = load_model(model)
     out = run_benchmark(m, faces, seed, methods, repeat)
@@ -128,7 +132,7 @@ def bench(
         shared = shared_dir()
         out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
         if out["eos"] is None:
-            typer.echo("candidefit: warning: eos-py is not installed; skipping the eos comparison", err=True)
+            warning_line("eos-py is not installed; skipping the eos comparison")
     if json_out:
         _print_json(out)
         return
@@ -161,7 +165,8 @@ _register_commands()
 
 
 @model_app.command("install")
-def model_install(file: Path = typer.Argument(..., help="The .wfm file to validate and install.")):
+def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, readable=True,
+                                              help="The .wfm file to validate and install.")):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory."""
     from .model import install_model
 
@@ -192,39 +197,146 @@ def _one_blas_thread() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: run the Typer app, turning candidefit errors into one line and exit 2."""
+    """Run the command line; return its exit status.
+
+    Exit status: 0 success; 1 a batch where some inputs failed (or an unexpected
+    :class:`~candidefit.errors.CandidefitError`); 2 a user error (bad option or file, unknown
+    command, no command) or a batch where nothing succeeded; 130 interrupted (Ctrl-C). Every
+    error is exactly one line on stderr, ``candidefit: error: ...``; no traceback.
+
+    Library warnings (NumPy/SciPy ``RuntimeWarning`` ...) are not shown: the fit records what
+    matters in the result's ``warnings`` (unless Python's own ``-W`` / ``PYTHONWARNINGS``
+    options ask for them).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default ``sys.argv[1:]``).
+    """
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
     _one_blas_thread()
+    with warnings.catch_warnings(), _sigint_noted() as interrupted:
+        if not sys.warnoptions:
+            warnings.simplefilter("ignore")
+        try:
+            return _run(argv, interrupted)
+        except KeyboardInterrupt:  # outside Typer's own handling (which gives status 130)
+            return _interrupted()
+        except BrokenPipeError:  # `candidefit ... | head`: the reader went away; stay quiet
+            _silence_stdout()
+            return 1
+
+
+@contextmanager
+def _sigint_noted():
+    """Ctrl-C raises KeyboardInterrupt as usual, and is also noted: an interrupt can surface as
+    another exception (an interrupted import of a C extension is an ``ImportError``), which is
+    then reported as the interruption it was. Yields ``interrupted()`` -> bool."""
+    noted: list[int] = []
+
+    def on_sigint(signum, frame):
+        noted.append(signum)
+        raise KeyboardInterrupt
+
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield lambda: False  # SIGINT ignored (started in the background) or handled by the caller
+        return
     try:
-        rc = app(args=argv, standalone_mode=False)
+        previous = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: Python handles signals there only
+        yield lambda: False
+        return
+    try:
+        yield lambda: bool(noted)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
+    """The Typer app, with every error it raises turned into one line and an exit status."""
+    try:
+        rc = app(args=argv, prog_name="candidefit", standalone_mode=False)
     except InputError as exc:
-        typer.echo(f"candidefit: error: {cli_message(exc)}", err=True)
+        error_line(cli_message(exc))
         return 2
     except CandidefitError as exc:
-        typer.echo(f"candidefit: error: {exc}", err=True)
+        error_line(str(exc))
         return 1
-    except typer.Exit as exc:  # noqa: PERF203
+    except typer.Exit as exc:
         return int(exc.exit_code or 0)
-    except typer.Abort:
-        typer.echo("candidefit: aborted", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo("candidefit: interrupted", err=True)
-        return 130
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        if isinstance(exc, click.exceptions.Exit):
-            return exc.exit_code
-        raise
+    except typer.Abort:  # Typer's answer to end-of-input at a prompt or Ctrl-C
+        return _interrupted()
+    except SystemExit as exc:  # Typer exits on its own after a broken pipe
+        return exc.code if isinstance(exc.code, int) else 1
+    except Exception as exc:
+        if interrupted():  # Ctrl-C that surfaced as another exception
+            return _interrupted()
+        if not _is_usage_error(exc):
+            raise  # a bug: its traceback is the useful report
+        return _usage_error(exc, argv)
+    if rc == 130:  # Typer turns KeyboardInterrupt inside a command into exit status 130
+        return _interrupted()
     return rc if isinstance(rc, int) else 0
 
 
-def _entry() -> None:  # pragma: no cover
-    sys.exit(main())
+def _is_usage_error(exc: Exception) -> bool:
+    """A command-line usage error of Typer's parser.
+
+    Typer >= 0.20 bundles its own Click (``typer._click``; no ``click`` package is installed)
+    whose exceptions derive from ``typer.TyperException``; older Typer uses Click's. Both carry
+    ``exit_code`` and ``format_message()``, which is what is checked (no import of either).
+    """
+    return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
+
+
+def _usage_error(exc: Exception, argv: list[str] | None) -> int:
+    """One error line for a usage error (exit status 2); the help of a bare group goes to stdout.
+
+    ``candidefit`` (or ``candidefit model``) without a command prints the help on stdout, then
+    one error line ``candidefit: error: missing command`` on stderr, and exits with 2.
+    """
+    ctx = getattr(exc, "ctx", None)
+    path = getattr(ctx, "command_path", None) or _command_path(sys.argv[1:] if argv is None else argv)
+    message = exc.format_message().strip()
+    if _is_no_args_help(exc):
+        if message:  # plain Click formats the help into the message; Typer's rich help is printed already
+            sys.stdout.write(message + "\n")
+            sys.stdout.flush()
+        error_line(f"missing command (the commands are listed above; '{path} --help')")
+        return 2
+    error_line(f"{message.rstrip('.')} (see '{path} --help')")
+    return 2
+
+
+def _command_path(argv: list[str]) -> str:
+    """``candidefit`` and the (sub)command names that ``argv`` starts with, for the help hint."""
+    group, path = typer.main.get_command(app), ["candidefit"]
+    for token in argv:
+        sub = getattr(group, "commands", {}).get(token)
+        if sub is None:
+            break
+        group = sub
+        path.append(token)
+    return " ".join(path)
+
+
+def _is_no_args_help(exc: Exception) -> bool:
+    """Click's (and Typer's bundled Click's) 'no arguments: show the help' signal."""
+    return any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__)
+
+
+def _interrupted() -> int:
+    stderr_line("candidefit: interrupted")
+    return 130
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device so that the interpreter's final flush cannot fail."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

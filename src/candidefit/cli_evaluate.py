@@ -2,24 +2,28 @@
 ``app.command("evaluate")(evaluate)``).
 
 Prints the per-variant table (or, with ``--json``, one JSON object on stdout), shows a progress
-bar on stderr, and with ``-o DIR`` writes the Markdown report, plots, results.json and
+bar on stderr, and with ``-o DIR`` (checked before the run: a file or an unwritable folder is
+one error line, exit 2) writes the Markdown report, plots, results.json and
 records.csv. On real data the table is printed per group of faces (``annotated``: the ``.pts``
 beside an image; ``dlib``: every detected face); warning lines (unreadable images skipped, the
 ``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``.
 With ``--data muct`` the MUCT faces are fitted (``--muct FILE``, ``--subset``, ``--faces``);
 the printed tables are the paper's 104-face protocol beside the paper, every face, every camera,
-the consistency measures and the issue's targets; a skipped row is one warning line. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2).
+the consistency measures and the issue's targets; a skipped row is one warning line. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2); ``--jobs`` above the
+usable CPUs is capped to them with one warning line; Ctrl-C stops the workers and exits with 130.
 """
 
 from __future__ import annotations
 
 import shlex
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
 import typer
 
+from .cli_common import warning_line
 from .errors import InputError
 
 __all__ = ["evaluate"]
@@ -61,6 +65,35 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
     typer.echo(study_table(study), nl=False)
 
 
+def _capped_jobs(jobs: int) -> int:
+    """``--jobs``, at most the number of usable CPUs (one warning line when capped)."""
+    from .evaluation import usable_cpus
+
+    n = usable_cpus()
+    if jobs > n:
+        warning_line(f"--jobs {jobs} is more than the {n} usable CPUs; using {n}")
+        return n
+    return jobs
+
+
+def _check_output(output: Path) -> None:
+    """Refuse an ``-o`` that cannot take the report (a file, an unwritable folder) or a missing
+    matplotlib, before anything runs.
+
+    Raises
+    ------
+    InputError
+        Naming the folder or the missing package.
+    """
+    from importlib.util import find_spec
+
+    from .pipeline import check_output_dir
+
+    check_output_dir(output)
+    if find_spec("matplotlib") is None:
+        raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
+
+
 def evaluate(
     data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth), real (photos: .pts "
                              "annotations and dlib-detected faces) or muct (the paper's data set)."),
@@ -72,13 +105,13 @@ def evaluate(
                                         "(ordered by subject, session, camera, mirror)."),
     images: Optional[Path] = typer.Option(None, "--images", help="Folder of real images, .pts annotations "
                                           "beside them where there are (default ../shared/images)."),
-    trials: int = typer.Option(200, "--trials", help="Number of synthetic faces."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the synthetic faces."),
+    trials: int = typer.Option(200, "--trials", min=1, help="Number of synthetic faces."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
     noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
     landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all (--data muct: muct68)."),
     lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
     lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs)."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here."),
     json_out: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
     variants: Optional[str] = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
@@ -100,30 +133,29 @@ def evaluate(
     from .report import main_table, write_report
     from .synthetic import SyntheticConfig
 
+    config = None if prior_study else EvaluationConfig(
+        data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks, lambda_t=lambda_t,
+        lambda_c=lambda_c, variants=_parse_variants(variants), jobs=jobs, images=images, sweeps=not no_sweeps,
+        synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect, muct=muct, subset=subset,
+        faces=faces).validated()
+    if output is not None:
+        _check_output(output)  # before the run: a bad -o must not cost the whole evaluation
     m = load_model(model)
     err = Console(stderr=True)
     if prior_study:
-        _prior_study(m, output, json_out, jobs, seed, err)
+        _prior_study(m, output, json_out, _capped_jobs(jobs), seed, err)
         return
-    config = EvaluationConfig(data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks,
-                              lambda_t=lambda_t, lambda_c=lambda_c, variants=_parse_variants(variants),
-                              jobs=jobs, images=images, sweeps=not no_sweeps,
-                              synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect, muct=muct,
-                              subset=subset, faces=faces).validated()
-    if output is not None:
-        from importlib.util import find_spec
-
-        if find_spec("matplotlib") is None:  # say so before a long run, not after it
-            raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
+    config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True) as bar:
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True,
+                  disable=not err.is_terminal) as bar:  # no bar in a log file
         task = bar.add_task(f"{config.data}", total=None)
 
         def progress(done, total):
             bar.update(task, completed=done, total=total)
 
         result = run_evaluation(config, m, progress,
-                                warn=lambda msg: typer.echo(f"candidefit: warning: {msg}", err=True))
+                                warn=warning_line)
     if output is not None:
         command = "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
             if len(sys.argv) > 1 and sys.argv[1] == "evaluate" else None

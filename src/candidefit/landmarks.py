@@ -31,6 +31,7 @@ import numpy as np
 
 from .errors import InputError
 from .io_utils import atomic_path
+from .safe_io import LANDMARK_MAX_BYTES, read_regular_file
 
 __all__ = [
     "LandmarkScheme",
@@ -48,6 +49,7 @@ __all__ = [
     "write_pts",
     "format_pts",
     "inter_ocular_distance",
+    "check_scheme_vertices",
 ]
 
 
@@ -382,8 +384,16 @@ def all_vertices(model) -> LandmarkScheme:
     -------
     LandmarkScheme
         ``n_points`` = number of used vertices (104 for CANDIDE-3), no contour points.
+
+    Raises
+    ------
+    InputError
+        Naming the model file, if it has no triangles (no used vertex).
     """
     used = np.asarray(model.used_vertices, dtype=np.int64)
+    if not used.size:
+        raise InputError("the model has no triangles, so no used vertex to be a feature point",
+                         getattr(model, "path", None))
     return LandmarkScheme("all", int(used.size), np.arange(used.size), used, np.zeros(used.size, bool),
                           tuple(f"vertex {int(u)}" for u in used))
 
@@ -443,7 +453,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
             cc = header.index("contour") if "contour" in header else None
             if pc is None or vc is None:
                 raise InputError("scheme CSV header must name the columns 'point,vertex' "
-                                 f"(optionally ',contour'), found {','.join(cells)!r}", path, lineno)
+                                 f"(optionally ',contour'), found {_show(','.join(cells))}", path, lineno)
             continue
         if len(cells) != len(header):
             raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
@@ -464,7 +474,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         if cc is not None:
             val = cells[cc].lower()
             if val not in _TRUE | _FALSE:
-                raise InputError(f"contour must be 0 or 1 (true/false), found {cells[cc]!r}", path, lineno)
+                raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cc])}", path, lineno)
             c = val in _TRUE
         points.append(p)
         vertices.append(v)
@@ -497,6 +507,46 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
     InputError
         Unknown name (and no such file), or a malformed CSV file (naming the file and line).
     """
+    scheme = _scheme_by_name(name_or_path, model)
+    if model is not None:
+        check_scheme_vertices(scheme, model)
+    return scheme
+
+
+def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:
+    """Refuse a model that lacks a vertex the scheme pairs a feature point with, or whose
+    triangles do not use it.
+
+    A model file can be a valid ``.wfm`` and still not be CANDIDE-3 (fewer vertices than the
+    scheme's table names, or no mesh around them); fitting it would index past its vertices
+    or find no triangle for the prior and the jaw-line contour.
+
+    Parameters
+    ----------
+    scheme : LandmarkScheme
+    model : CandideModel
+
+    Raises
+    ------
+    InputError
+        Naming the model file: how many vertices it has, and which vertex the scheme needs.
+    """
+    vi = np.asarray(scheme.vertex_indices)
+    where = getattr(model, "path", None)
+    if vi.size and int(vi.max()) >= model.n_vertices:
+        k = int(np.argmax(vi))
+        raise InputError(f"the model has {model.n_vertices} vertices, but landmark scheme {scheme.name!r} "
+                         f"pairs point {int(scheme.point_indices[k])} with vertex {int(vi[k])} "
+                         "(not a CANDIDE-3 model?)", where)
+    unused = np.flatnonzero(~np.isin(vi, np.asarray(model.used_vertices)))
+    if unused.size:
+        k = int(unused[0])
+        raise InputError(f"landmark scheme {scheme.name!r} pairs point {int(scheme.point_indices[k])} with "
+                         f"vertex {int(vi[k])}, which no triangle of the model uses "
+                         f"({model.n_triangles} triangles; not a CANDIDE-3 model?)", where)
+
+
+def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     if isinstance(name_or_path, LandmarkScheme):
         return name_or_path
     key = str(name_or_path).strip().lower()
@@ -513,10 +563,12 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
             model = load_model()
         return all_vertices(model)
     path = Path(name_or_path)
-    if path.suffix.lower() == ".csv" or path.exists():
-        if not path.is_file():
-            raise InputError("landmark scheme file not found", path)
-        return read_scheme_csv(path, model)
+    try:
+        exists = path.exists()
+    except (OSError, ValueError):  # ValueError: a NUL byte in the name
+        exists = False
+    if path.suffix.lower() == ".csv" or exists:
+        return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
     raise InputError(f"unknown landmark scheme {str(name_or_path)!r}: use one of "
                      f"{', '.join(SCHEME_NAMES)} or a CSV file with header 'point,vertex[,contour]'")
 
@@ -525,14 +577,14 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
 # Landmark files
 # ------------------------------------------------------------------------------------------
 
+_CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f]")
+
+
 def _read_text(path: Path, what: str) -> tuple[str, bytes]:
-    """File text (UTF-8, BOM stripped); InputError for unreadable, empty or binary files."""
-    try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise InputError(f"is a directory, not a {what} file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read {what} file: {exc.strerror or exc}", path) from None
+    """File text (UTF-8, BOM stripped); InputError for a missing, unreadable, special (FIFO,
+    device, directory), oversized (:data:`~candidefit.safe_io.LANDMARK_MAX_BYTES`), empty or
+    binary file."""
+    data = read_regular_file(path, LANDMARK_MAX_BYTES, what)
     if not data.strip():
         raise InputError(f"empty {what} file", path, 1)
     nul = data.find(b"\x00")
@@ -543,19 +595,26 @@ def _read_text(path: Path, what: str) -> tuple[str, bytes]:
     except UnicodeDecodeError as exc:
         raise InputError(f"not a UTF-8 text {what} file (binary?)", path,
                          data.count(b"\n", 0, exc.start) + 1) from None
-    for i, line in enumerate(_LINE_END.split(text), 1):
-        if any(ord(ch) < 32 and ch not in "\t\f\v" for ch in line):
-            raise InputError(f"binary file (control characters), not a {what} text file", path, i)
+    bad = _CONTROL.search(text)
+    if bad:
+        line = len(_LINE_END.findall(text, 0, bad.start())) + 1
+        raise InputError(f"binary file (control characters), not a {what} text file", path, line)
     return text, data
+
+
+def _show(text: str, limit: int = 40) -> str:
+    """``repr`` of a piece of a file for a message, cut to about ``limit`` characters."""
+    text = str(text)
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + "..."
 
 
 def _number(tok: str, path, lineno, what="coordinate") -> float:
     try:
         x = float(tok)
     except ValueError:
-        raise InputError(f"{what} {tok!r} is not a number", path, lineno) from None
+        raise InputError(f"{what} {_show(tok)} is not a number", path, lineno) from None
     if not math.isfinite(x):
-        raise InputError(f"{what} {tok!r} is not finite", path, lineno)
+        raise InputError(f"{what} {_show(tok)} is not finite", path, lineno)
     return x
 
 
@@ -563,7 +622,7 @@ def _int_cell(tok: str, what: str, path, lineno) -> int:
     try:
         return int(tok)
     except ValueError:
-        raise InputError(f"{what} {tok!r} is not an integer", path, lineno) from None
+        raise InputError(f"{what} {_show(tok)} is not an integer", path, lineno) from None
 
 
 def _lines(text: str):
@@ -586,14 +645,14 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
         key, sep, val = s.partition(":")
         key = key.strip().lower()
         if not sep and all(_is_number(t) for t in s.split()):
-            raise InputError(f"missing '{{' before the first point {s!r}", path, ln)
+            raise InputError(f"missing '{{' before the first point {_show(s)}", path, ln)
         if not sep or key not in ("version", "n_points"):
-            raise InputError(f"expected 'version:', 'n_points:' or '{{' in the .pts header, found {s!r}", path, ln)
+            raise InputError(f"expected 'version:', 'n_points:' or '{{' in the .pts header, found {_show(s)}", path, ln)
         if key == "n_points":
             try:
                 declared = int(val.strip())
             except ValueError:
-                raise InputError(f"n_points {val.strip()!r} is not an integer", path, ln) from None
+                raise InputError(f"n_points {_show(val.strip())} is not an integer", path, ln) from None
             if declared <= 0:
                 raise InputError(f"n_points must be positive, found {declared}", path, ln)
             decl_line = ln
@@ -616,7 +675,7 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
         if len(parts) != 2:
             if "{" in s:
                 raise InputError("unexpected '{' inside the point list", path, ln)
-            raise InputError(f"expected 'x y' (2 numbers), found {len(parts)} fields: {s!r}", path, ln)
+            raise InputError(f"expected 'x y' (2 numbers), found {len(parts)} fields: {_show(s)}", path, ln)
         if len(rows) == declared:
             raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'",
                              path, ln)
@@ -627,7 +686,7 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
         raise InputError(f"n_points: {declared} (line {decl_line}) but {len(rows)} points listed", path, close)
     for ln, s in lines[i:]:
         if s and not s.startswith("#"):
-            raise InputError(f"data after the closing '}}': {s!r}", path, ln)
+            raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
     return np.array(rows, dtype=np.float64).reshape(-1, 2)
 
 
@@ -667,7 +726,7 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             icol = 0 if len(names) == 3 else None
             xcol, ycol = (1, 2) if icol == 0 else (0, 1)
         else:
-            raise InputError(f"landmark CSV header must be 'x,y' or 'index,x,y', found {','.join(first)!r}",
+            raise InputError(f"landmark CSV header must be 'x,y' or 'index,x,y', found {_show(','.join(first))}",
                              path, first_ln)
         ncols = len(names)
         rows = rows[1:]
@@ -729,11 +788,20 @@ def _json_children(text: str, start: int, dec: json.JSONDecoder):
 
 
 def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    try:
+        return _parse_json_points(text, path)
+    except RecursionError:  # e.g. '[' * 100000: deeper than Python's parser goes
+        raise InputError("JSON nested too deeply for a landmark file (a list of [x, y] pairs)", path) from None
+
+
+def _parse_json_points(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     dec = json.JSONDecoder()
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"invalid JSON: {exc.msg}", path, exc.lineno) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise InputError(f"invalid JSON: {str(exc).split(':')[0]}", path) from None
     line_of = lambda off: text.count("\n", 0, off) + text.count("\r", 0, off) - text.count("\r\n", 0, off) + 1  # noqa: E731
     start = _skip_ws(text, 0)
     if isinstance(obj, dict):
@@ -758,9 +826,13 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         for c in item:
             if isinstance(c, bool) or not isinstance(c, (int, float)):
                 raise InputError(f"landmark {k}: coordinate {json.dumps(c)[:20]} is not a number", path, ln)
-            if not math.isfinite(c):
-                raise InputError(f"landmark {k}: coordinate {c} is not finite", path, ln)
-            row.append(float(c))
+            try:
+                x = float(c)
+            except OverflowError:  # an integer beyond the float range
+                x = math.inf
+            if not math.isfinite(x):
+                raise InputError(f"landmark {k}: coordinate {str(c)[:20]} is not finite", path, ln)
+            row.append(x)
         pts.append(row)
         lns.append(ln)
     return np.array(pts, dtype=np.float64).reshape(-1, 2), lns

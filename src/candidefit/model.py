@@ -173,11 +173,11 @@ class CandideModel:
 
     def animation_unit_index(self, name: str) -> int:
         """Index of an animation unit given its name or short id (``AUV11``, ``FAP 3``)."""
-        return _lookup(name, self.animation_unit_names, self.animation_unit_ids, "animation unit")
+        return _lookup(name, self.animation_unit_names, self.animation_unit_ids, "animation unit", self.path)
 
     def shape_unit_index(self, name: str) -> int:
         """Index of a shape unit given its name (case and white space ignored)."""
-        return _lookup(name, self.shape_unit_names, self.shape_unit_ids, "shape unit")
+        return _lookup(name, self.shape_unit_names, self.shape_unit_ids, "shape unit", self.path)
 
     # --- deformation -----------------------------------------------------------------------
     def deform(self, s=None, a=None) -> np.ndarray:
@@ -221,13 +221,14 @@ def _norm(name: str) -> str:
     return re.sub(r"[\s,]+", " ", name).strip().lower()
 
 
-def _lookup(name, names, ids, what) -> int:
+def _lookup(name, names, ids, what, path=None) -> int:
     key = _norm(name)
     for seq in (ids, names):
         for i, n in enumerate(seq):
             if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
                 return i
-    raise InputError(f"unknown {what} {name!r}")
+    raise InputError(f"unknown {what} {name!r} (the model has {len(names)} {what}s"
+                     + (f": {', '.join(ids[:6])}{', ...' if len(ids) > 6 else ''})" if ids else ")"), path)
 
 
 def deform(model: CandideModel, s=None, a=None) -> np.ndarray:
@@ -573,13 +574,12 @@ def read_wfm(path: str | Path) -> CandideModel:
 
 
 def _read_bytes(path: Path) -> bytes:
-    """Contents of ``path``; a missing file, directory or unreadable file is an InputError."""
-    try:
-        return path.read_bytes()
-    except IsADirectoryError:
-        raise InputError("is a directory, not a model file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read model file: {exc.strerror or exc}", path) from None
+    """Contents of ``path``: a regular file of at most
+    :data:`~candidefit.safe_io.MODEL_MAX_BYTES` (16 MiB); a missing, unreadable or special file
+    (directory, FIFO, device) is an InputError, raised without blocking."""
+    from .safe_io import MODEL_MAX_BYTES, read_regular_file
+
+    return read_regular_file(path, MODEL_MAX_BYTES, "model")
 
 
 # ------------------------------------------------------------------------------------------

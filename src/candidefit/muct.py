@@ -31,6 +31,7 @@ import numpy as np
 
 from .errors import InputError
 from .landmarks import LandmarkScheme, muct68
+from .safe_io import LANDMARK_MAX_BYTES, read_regular_file
 
 __all__ = [
     "MUCT_IMAGE_SIZE",
@@ -233,12 +234,12 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    data = read_regular_file(path, LANDMARK_MAX_BYTES, "MUCT landmark")  # no FIFO, device, huge file
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except IsADirectoryError:
-        raise InputError("is a directory, not a MUCT landmark file", path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read MUCT landmark file: {getattr(exc, 'strerror', None) or exc}", path) from None
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError("not a UTF-8 text MUCT landmark file (binary?)", path,
+                         data.count(b"\n", 0, exc.start) + 1) from None
     rows = csv.reader(io.StringIO(text))
     try:
         header = next(rows)

@@ -1,0 +1,232 @@
+"""The installed ``candidefit`` executable, run in subprocesses: usage errors are one stderr line
+``candidefit: error: ...`` and exit status 2 (never a traceback), ``--help`` exits 0,
+``subsets`` and ``bench`` give their JSON, and ``evaluate`` checks ``-o`` before the run, caps
+``--jobs`` and stops on Ctrl-C with status 130."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+EXE = Path(sys.executable).parent / "candidefit"
+pytestmark = pytest.mark.skipif(not EXE.is_file(), reason=f"no installed candidefit executable at {EXE}")
+
+
+def run(*args, timeout: float = 120, cwd=None) -> subprocess.CompletedProcess:
+    """Run the executable; PYTHONWARNINGS unset so that the program's own filter is what counts."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONWARNINGS", "CANDIDEFIT_MODEL")}
+    return subprocess.run([str(EXE), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          cwd=cwd, env=env)
+
+
+def assert_one_error_line(res: subprocess.CompletedProcess, status: int = 2) -> str:
+    assert "Traceback" not in res.stderr + res.stdout, res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and res.stderr.endswith("\n"), res.stderr
+    assert lines[0].startswith("candidefit: error: "), lines[0]
+    assert res.returncode == status, (res.returncode, res.stderr)
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def junk(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("junk")
+    (d / "folder").mkdir()
+    return d
+
+
+USAGE_ERRORS = {
+    "unknown option": (["fit", "--bogus"], "No such option: --bogus"),
+    "not a number": (["fit", "--lambda", "abc"], "'--lambda'"),
+    "one of two values": (["fit", "--image-size", "100"], "--image-size"),
+    "unknown command": (["bogus"], "No such command 'bogus'"),
+    "missing file": (["model", "install", "{junk}/missing.wfm"], "does not exist"),
+    "directory for a file": (["model", "install", "{junk}/folder"], "is a directory"),
+    "negative seed (evaluate)": (["evaluate", "--seed", "-1"], "'--seed'"),
+    "negative seed (bench)": (["bench", "--seed", "-1"], "'--seed'"),
+    "zero jobs": (["evaluate", "--jobs", "0"], "'--jobs'"),
+    "zero trials": (["evaluate", "--trials", "0"], "'--trials'"),
+}
+
+
+@pytest.mark.parametrize("case", list(USAGE_ERRORS))
+def test_usage_error_is_one_line_and_status_2(case, junk):
+    args, expected = USAGE_ERRORS[case]
+    res = run(*[a.format(junk=junk) for a in args])
+    line = assert_one_error_line(res)
+    assert expected in line
+    assert res.stdout == ""
+
+
+@pytest.mark.parametrize("args", [[], ["model"]])
+def test_no_command_prints_help_on_stdout_and_one_error_line(args):
+    res = run(*args)
+    line = assert_one_error_line(res)
+    assert "missing command" in line
+    assert "Usage:" in res.stdout and ("evaluate" in res.stdout or "install" in res.stdout)
+
+
+@pytest.mark.parametrize("args", [["--help"], ["fit", "--help"], ["model", "install", "--help"]])
+def test_help_exits_0(args):
+    res = run(*args)
+    assert res.returncode == 0 and res.stderr == "" and "Usage:" in res.stdout
+
+
+def test_subsets_json_counts(model_path):
+    res = run("subsets", "--json", "--model", model_path)
+    assert res.returncode == 0 and res.stderr == ""
+    d = json.loads(res.stdout)
+    assert d["estimable_animation_units"] == 52 and d["estimable_shape_units"] == 13
+    assert d["landmarks"] == "ibug68"
+
+
+def test_bench_json(model_path):
+    res = run("bench", "--faces", "3", "--repeat", "1", "--json", "--model", model_path)
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert {"proposed_ms_median", "reference_ms_median", "methods"} <= set(d)
+    assert d["proposed_ms_median"] > 0 and d["reference_ms_median"] > 0
+    assert "DLT-S-lambda" in d["methods"] and all(m["ms_median"] > 0 for m in d["methods"].values())
+
+
+def test_model_without_the_schemes_vertices_is_one_line(model, tmp_path):
+    """A valid .wfm with fewer vertices than the iBUG table names: an error naming the file."""
+    import numpy as np
+
+    from candidefit.model import CandideModel, write_wfm
+
+    n = 100
+    small = CandideModel(model.vertices[:n], model.triangles[np.all(model.triangles < n, axis=1)],
+                         model.shape_units[: 3 * n], model.animation_units[: 3 * n], model.shape_unit_names,
+                         model.animation_unit_names, model.animation_unit_fap_units)
+    path = write_wfm(small, tmp_path / "small.wfm")
+    line = assert_one_error_line(run("subsets", "--model", path))
+    assert str(path) in line and "has 100 vertices" in line
+
+
+def test_numeric_warnings_do_not_reach_the_terminal(model_path, tmp_path):
+    """Coordinates near the float limit overflow inside NumPy (a RuntimeWarning when warnings
+    are shown); the terminal gets the one error line and nothing else."""
+    rows = "\n".join(f"{(1 + i % 7) * 1e300:.17g} {(1 + i % 5) * 1e300:.17g}" for i in range(68))
+    pts = tmp_path / "huge.pts"
+    pts.write_text(f"version: 1\nn_points: 68\n{{\n{rows}\n}}\n")
+    res = run("fit", "--landmarks", pts, "--image-size", "100", "100", "--model", model_path)
+    assert "Warning" not in res.stderr
+    assert_one_error_line(res)
+
+
+# --- evaluate ---------------------------------------------------------------------------
+
+def test_evaluate_output_onto_a_file_is_refused_before_the_run(model_path, tmp_path):
+    target = tmp_path / "report.md"
+    target.write_text("keep me")
+    t0 = time.monotonic()
+    line = assert_one_error_line(run("evaluate", "-o", target, "--model", model_path))
+    assert time.monotonic() - t0 < 20  # the default 7,600-fit run never started
+    assert str(target) in line and target.read_text() == "keep me"
+
+
+def _unwritable_folder(tmp_path: Path) -> Path | None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        (ro / "probe").write_bytes(b"")
+    except OSError:
+        return ro / "report"
+    ro.chmod(0o755)  # running as root: permissions do not stop us; try a kernel file system
+    if Path("/sys").is_dir():
+        try:
+            (Path("/sys") / "candidefit-probe").mkdir()
+        except OSError:
+            return Path("/sys") / "candidefit-probe"
+    return None
+
+
+def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(model_path, tmp_path):
+    target = _unwritable_folder(tmp_path)
+    if target is None:
+        pytest.skip("no unwritable folder available (root without a read-only /sys)")
+    t0 = time.monotonic()
+    line = assert_one_error_line(run("evaluate", "-o", target, "--model", model_path))
+    assert time.monotonic() - t0 < 20
+    assert "cannot write" in line
+
+
+def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
+    from candidefit.evaluation import usable_cpus
+
+    res = run("evaluate", "--jobs", "100", "--trials", "1", "--no-sweeps", "--variants", "A6-WP",
+              "--json", "--model", model_path)
+    assert res.returncode == 0, res.stderr
+    n = usable_cpus()
+    assert res.stderr.splitlines() == [f"candidefit: warning: --jobs 100 is more than the {n} usable CPUs; "
+                                       f"using {n}"]
+    assert json.loads(res.stdout)["jobs"] == min(100, n)
+
+
+@pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
+def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C does) while 2 workers run:
+    exit status 130 with one 'interrupted' line within 5 s, and no worker left behind."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    # SIG_DFL: like a terminal's foreground job (a background job of a script, as CI may run
+    # pytest, inherits SIGINT ignored, and candidefit then keeps ignoring it)
+    proc = subprocess.Popen([str(EXE), "evaluate", "--jobs", "2", "--trials", "100", "--json",
+                             "--model", str(model_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        time.sleep(3)  # start-up and the first faces
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+            pytest.fail(f"still running 30 s after SIGINT; stderr: {err[-2000:]}")
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert elapsed < 5, elapsed
+    assert err.splitlines() == ["candidefit: interrupted"], err
+    assert out == ""
+    deadline = time.monotonic() + 3
+    while _live_group_members(proc.pid):  # the workers went with it
+        assert time.monotonic() < deadline, "worker processes outlived the interrupted run"
+        time.sleep(0.05)
+
+
+def _live_group_members(pgid: int) -> list[int]:
+    """Processes of group ``pgid`` that are not zombies (from /proc; empty without /proc)."""
+    live = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            live.append(int(stat.parent.name))
+    return live
+
+
+def test_unreadable_file_is_one_line(tmp_path):
+    p = tmp_path / "locked.wfm"
+    p.write_text("# VERTEX LIST:\n")
+    p.chmod(0)
+    if os.access(p, os.R_OK):
+        pytest.skip("running with privileges that read any file (root)")
+    line = assert_one_error_line(run("model", "install", p))
+    assert "is not readable" in line or "cannot read" in line

@@ -1,0 +1,70 @@
+"""``candidefit.cli.main`` in-process: library warnings never reach the terminal, every error is
+exactly one stderr line (even for a file name with a line break), Ctrl-C gives status 130."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import candidefit.model
+from candidefit.cli import main
+from candidefit.cli_common import stderr_line
+from candidefit.errors import InputError
+
+
+def test_numpy_warnings_then_an_error_give_exactly_one_line(monkeypatch, capsys):
+    def load_model(path=None):
+        np.log(np.zeros(1))                                  # RuntimeWarning: divide by zero
+        warnings.warn("a library's opinion", UserWarning)
+        raise InputError("broken model", "m.wfm", 3)
+
+    monkeypatch.setattr(candidefit.model, "load_model", load_model)
+    monkeypatch.setattr("sys.warnoptions", [])
+    with warnings.catch_warnings(record=True) as shown:
+        warnings.simplefilter("always")                      # everything would be shown
+        assert main(["info"]) == 2
+    assert shown == []                                       # main silenced both
+    out, err = capsys.readouterr()
+    assert err == "candidefit: error: m.wfm:3: broken model\n" and out == ""
+
+
+def test_explicit_python_warning_options_are_respected(monkeypatch, capsys):
+    def load_model(path=None):
+        warnings.warn("shown on request", UserWarning)
+        raise InputError("x")
+
+    monkeypatch.setattr(candidefit.model, "load_model", load_model)
+    monkeypatch.setattr("sys.warnoptions", ["default"])
+    with pytest.warns(UserWarning, match="shown on request"):  # not silenced
+        assert main(["info"]) == 2
+
+
+def test_a_file_name_with_a_line_break_stays_one_line(tmp_path, capsys):
+    bad = tmp_path / "two\nlines.wfm"
+    assert main(["info", "--model", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "two\\nlines.wfm" in err
+
+
+def test_stderr_line_escapes_what_the_stream_cannot_encode(capsys):
+    stderr_line("candidefit: error: caf\udce9.pts: \x1b[31mred")  # a non-UTF-8 name, an escape
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "\\udce9" in err and "\\x1b" in err
+
+
+def test_keyboard_interrupt_is_status_130(monkeypatch, capsys):
+    def load_model(path=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(candidefit.model, "load_model", load_model)
+    assert main(["info"]) == 130
+    assert capsys.readouterr().err == "candidefit: interrupted\n"
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["fit", "--help"]])
+def test_help_is_status_0(argv, capsys):
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    assert "Usage" in out and err == ""
