@@ -89,9 +89,9 @@ def _check_output(output: Path) -> None:
 
     from .pipeline import check_output_dir
 
-    check_output_dir(output)
-    if find_spec("matplotlib") is None:
+    if find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
         raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
+    check_output_dir(output)
 
 
 def evaluate(
