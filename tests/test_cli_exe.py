@@ -125,6 +125,7 @@ def test_numeric_warnings_do_not_reach_the_terminal(model_path, tmp_path):
 # --- evaluate ---------------------------------------------------------------------------
 
 def test_evaluate_output_onto_a_file_is_refused_before_the_run(model_path, tmp_path):
+    pytest.importorskip("matplotlib")  # without it, -o is refused for that first
     target = tmp_path / "report.md"
     target.write_text("keep me")
     t0 = time.monotonic()
@@ -151,6 +152,7 @@ def _unwritable_folder(tmp_path: Path) -> Path | None:
 
 
 def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(model_path, tmp_path):
+    pytest.importorskip("matplotlib")  # without it, -o is refused for that first
     target = _unwritable_folder(tmp_path)
     if target is None:
         pytest.skip("no unwritable folder available (root without a read-only /sys)")
