@@ -174,14 +174,24 @@ def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
     assert json.loads(res.stdout)["jobs"] == min(100, n)
 
 
+def _muct_csv() -> Path:
+    from candidefit.muct import default_muct_path
+
+    return default_muct_path()
+
+
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
-def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path):
-    """SIGINT to the whole process group (what a terminal's Ctrl-C does) while 2 workers run:
-    exit status 130 with one 'interrupted' line within 5 s, and no worker left behind."""
+@pytest.mark.parametrize("run", [["--trials", "100"], ["--prior-study"]], ids=["evaluate", "prior-study"])
+def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C does) while 2 workers run
+    (the evaluation's, the prior study's): exit status 130 with one 'interrupted' line within
+    5 s, and no worker left behind."""
+    if "--prior-study" in run and not _muct_csv().is_file():
+        pytest.skip(f"the prior study needs the MUCT landmarks ({_muct_csv()})")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
     # SIG_DFL: like a terminal's foreground job (a background job of a script, as CI may run
     # pytest, inherits SIGINT ignored, and candidefit then keeps ignoring it)
-    proc = subprocess.Popen([str(EXE), "evaluate", "--jobs", "2", "--trials", "100", "--json",
+    proc = subprocess.Popen([str(EXE), "evaluate", "--jobs", "2", *run, "--json",
                              "--model", str(model_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True, env=env,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

@@ -343,7 +343,7 @@ def test_sigint_is_held_back_while_workers_are_forked():
     it is delivered when the block ends."""
     import signal
 
-    from candidefit.evaluation import _sigint_deferred
+    from candidefit.workers import _sigint_deferred
 
     reached_end = False
     before = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored

@@ -51,3 +51,22 @@ def test_small_prior_study_run_and_files(model, tmp_path):
     assert {"prior_study.json", "prior_study.md"} <= names
     assert json.loads((tmp_path / "prior_study.json").read_text())["rows"][1]["prior"] == "normals"
     assert "| normals-hinge λ_t=5 |" in (tmp_path / "prior_study.md").read_text()
+
+
+_TIMINGS = {"wall_s", "time_ms_median"}
+
+
+def test_prior_study_with_two_workers_gives_the_same_numbers(model):
+    """jobs=2 (candidefit.workers.run_in_workers) computes exactly what jobs=1 does, rows in
+    the configurations' order; only the timings differ."""
+    configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0)]
+    kw = dict(subject_step=92, trials=2, frontal=6)
+    one = run_prior_study(model, configs, jobs=1, **kw)
+    seen = []
+    two = run_prior_study(model, configs, jobs=2, progress=lambda done, total: seen.append((done, total)), **kw)
+    assert seen == [(1, 2), (2, 2)]
+    assert [r["label"] for r in two["rows"]] == ["A6-WP", "normals λ_t=10"]
+    for a, b in zip(one["rows"], two["rows"]):
+        assert {k: v for k, v in a.items() if k not in _TIMINGS} == {k: v for k, v in b.items() if k not in _TIMINGS}
+    assert {k: v for k, v in one.items() if k not in ("rows", "wall_time_s")} == \
+        {k: v for k, v in two.items() if k not in ("rows", "wall_time_s")}

@@ -51,21 +51,19 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
-from .errors import CandidefitError, InputError
+from .errors import InputError
 from .fitting import FitOptions, fit_landmarks, get_method, prepare
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
 from .subsets import LAMBDA_C_DEFAULT
 from .synthetic import SyntheticConfig, face_seeds, generate_face, max_displacement, noise_floor
+from .workers import run_in_workers, usable_cpus
 
 __all__ = [
     "VARIANTS",
@@ -525,26 +523,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 _WORKER: dict = {}
 
 
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
-
-
-def _init_worker(model: CandideModel, warning_filters: list) -> None:
-    """Worker set-up: the model, one BLAS thread, the caller's warning filters, and SIGINT
-    ignored (Ctrl-C reaches the whole process group; the caller alone handles it and
-    terminates the workers)."""
-    import signal
-    import warnings
-
-    from threadpoolctl import threadpool_limits
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    warnings.filters[:] = warning_filters
-    _WORKER["limits"] = threadpool_limits(1)
+def _init_worker(model: CandideModel) -> None:
+    """Worker set-up (after :func:`candidefit.workers.run_in_workers`' own): the model."""
     _WORKER["model"] = model
 
 
@@ -590,76 +570,6 @@ def _load_average() -> float | None:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
         return None
-
-
-def _run_in_workers(tasks: list, model: CandideModel, jobs: int):
-    """Yield ``_run_task`` of every task, computed by ``jobs`` worker processes, as they finish.
-
-    If the caller stops early (Ctrl-C's ``KeyboardInterrupt``, an error), the queued tasks are
-    cancelled and the running workers terminated at once, instead of waiting for them.
-    """
-    import warnings
-
-    ex = None
-    try:
-        with _sigint_deferred():  # the workers are forked in here
-            ex = ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
-                                     initargs=(model, list(warnings.filters)))
-            futures = [ex.submit(_run_task, t) for t in tasks]
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except BrokenProcessPool as exc:  # a worker was killed (out of memory, a signal)
-                raise CandidefitError(f"an evaluation worker process died ({exc}); nothing was written; "
-                                      "try fewer --jobs") from None
-    except BaseException:
-        if ex is not None:
-            _terminate_workers(ex)
-        raise
-    ex.shutdown(wait=True)
-
-
-@contextmanager
-def _sigint_deferred():
-    """Hold Ctrl-C (SIGINT) back while the block runs, then deliver it as it would have been.
-
-    A ``KeyboardInterrupt`` raised while a worker process is forked lands in the interpreter's
-    fork handlers (e.g. the one releasing the ``logging`` lock), where it is ignored and leaves
-    the lock taken: the next fork then waits forever. Outside the main thread (where Python
-    runs signal handlers) this does nothing.
-    """
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if received:  # deliver it now, as the handler in place before would have
-            if callable(previous):
-                previous(signal.SIGINT, None)
-            elif previous != signal.SIG_IGN:
-                raise KeyboardInterrupt
-
-
-def _terminate_workers(ex: ProcessPoolExecutor) -> None:
-    """Kill the running workers and cancel what is queued (``terminate_workers`` from Python
-    3.14; before it, through the executor's table of worker processes)."""
-    terminate = getattr(ex, "terminate_workers", None)
-    if terminate is not None:
-        terminate()
-        return
-    procs = list((getattr(ex, "_processes", None) or {}).values())
-    for proc in procs:
-        proc.terminate()
-    ex.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.join(timeout=2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -736,7 +646,9 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         from contextlib import closing
 
         # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
-        with closing(_run_in_workers(tasks, model, min(config.jobs, total, usable_cpus()))) as done:
+        done = run_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()),
+                              initializer=_init_worker, initargs=(model,))
+        with closing(done):
             for i, recs in done:
                 results[i] = recs
                 if progress:

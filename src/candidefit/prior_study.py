@@ -38,7 +38,6 @@ import json
 import math
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -192,10 +191,14 @@ def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, 
 
 
 def _init(*args):
-    from threadpoolctl import threadpool_limits
-
-    _DATA["limits"] = threadpool_limits(1)
+    """Set up a process (a worker, or this one with ``jobs=1``): the three sets of faces."""
     _DATA.update(_load_faces(*args))
+
+
+def _run_indexed(task: tuple[int, StudyConfig]) -> tuple[int, dict]:
+    """``(i, _run_config(config))`` of a worker's task ``(i, config)``."""
+    i, config = task
+    return i, _run_config(config)
 
 
 def _fit_muct(face, scheme, model, kw):
@@ -279,17 +282,27 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     args = (model, subject_step, trials, seed, muct_path, frontal)
     rows: list[dict | None] = [None] * len(configs)
     if jobs == 1:
+        from threadpoolctl import threadpool_limits
+
         _init(*args)
-        for i, c in enumerate(configs):
-            rows[i] = _run_config(c)
-            if progress:
-                progress(i + 1, len(configs))
-    else:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(configs)), initializer=_init, initargs=args) as ex:
-            for i, row in enumerate(ex.map(_run_config, configs)):
-                rows[i] = row
+        with threadpool_limits(1):
+            for i, c in enumerate(configs):
+                rows[i] = _run_config(c)
                 if progress:
                     progress(i + 1, len(configs))
+    else:
+        from contextlib import closing
+
+        from .workers import run_in_workers
+
+        # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
+        done = run_in_workers(_run_indexed, list(enumerate(configs)), min(jobs, len(configs)),
+                              initializer=_init, initargs=args, what="a prior study")
+        with closing(done):
+            for n, (i, row) in enumerate(done, 1):
+                rows[i] = row
+                if progress:
+                    progress(n, len(configs))
         _DATA.update(_load_faces(*args))  # the set sizes below
     ref = next((r for r in rows if r["method"] == "A6-WP"), None)
     for r in rows:
