@@ -237,3 +237,29 @@ def test_too_few_and_degenerate_points(model, face):
     flat = LandmarkScheme("flat", 4, np.arange(4), np.array([53, 56, 20, 23]))
     with pytest.raises(InputError):
         fit_landmarks(np.array([[0.0, 0], [10, 0], [30, 1], [40, 2]]), flat, model)
+
+
+def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(model, face):
+    """A LandmarkScheme object (not a name: get_scheme is skipped) pairing a point with vertex
+    500 of the 113-vertex model is refused where scheme and model meet (prepare), as an
+    InputError naming the model file, not an IndexError; checked once per setup."""
+    from unittest import mock
+
+    from candidefit import fitting
+    from candidefit.landmarks import LandmarkScheme
+
+    ibug = get_scheme("ibug68", model)
+    vi = np.array(ibug.vertex_indices)
+    vi[30] = 500
+    bad = LandmarkScheme("hand-made", 68, ibug.point_indices, vi, ibug.contour)
+    s, a, v, cam = face
+    pts = _landmarks(ibug, cam, v)
+    with pytest.raises(InputError, match=r"113 vertices.*'hand-made'.*vertex 500") as exc:
+        fit_landmarks(pts, bad, model)
+    assert exc.value.path == str(model.path)
+    # a good hand-made scheme fits; the check runs when its setup is made, not at every fit
+    good = LandmarkScheme("hand-made-ok", 68, ibug.point_indices, ibug.vertex_indices, ibug.contour)
+    with mock.patch.object(fitting, "check_scheme_vertices", wraps=fitting.check_scheme_vertices) as spy:
+        results = [fit_landmarks(pts, good, model, method="DLT", contour="fixed") for _ in range(2)]
+    assert spy.call_count == 1
+    assert results[0].reprojection_rmse_px < 1e-3

@@ -42,7 +42,7 @@ from scipy.linalg.lapack import dposv as _dposv
 from . import cameras as cams
 from . import checks
 from .errors import InputError
-from .landmarks import LandmarkScheme, get_scheme
+from .landmarks import LandmarkScheme, check_scheme_vertices, get_scheme
 from .model import CandideModel, load_model
 from .prior import PRIORS, PriorTerm, TopologyPrior
 from .result import FitResult
@@ -403,7 +403,14 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
             fix_shape: bool = False) -> FitSetup:
     """Precompute the :class:`FitSetup` (cached per model, scheme and subset options).
 
-    With ``fix_shape`` the shape parameters are not estimated (held at given values).
+    With ``fix_shape`` the shape parameters are not estimated (held at given values). A scheme
+    pairing a feature point with a vertex the model lacks (or no triangle uses) is refused here,
+    where scheme and model meet (:func:`candidefit.landmarks.check_scheme_vertices`).
+
+    Raises
+    ------
+    InputError
+        Naming the model file (the scheme needs a vertex the model does not have).
     """
     method = get_method(options.method)
     key = (id(model), scheme.name, tuple(np.asarray(scheme.point_indices).tolist()),
@@ -412,6 +419,7 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     hit = _SETUP_CACHE.get(key)
     if hit is not None and hit.model is model:
         return hit
+    check_scheme_vertices(scheme, model)
     pi = np.asarray(scheme.point_indices)
     vi = np.asarray(scheme.vertex_indices)
     contour = np.asarray(scheme.contour, dtype=bool)
