@@ -147,6 +147,37 @@ def test_bad_options_refused_with_one_line(args, option, capsys):
     assert err.count("\n") == 1 and err.startswith("candidefit: error: ") and option in err, err
 
 
+@pytest.mark.parametrize("kw,param,flag", [
+    ({"data": "video"}, "data", "--data"),
+    ({"trials": 0}, "trials", "--trials"),
+    ({"seed": -1}, "seed", "--seed"),
+    ({"noise_px": -1.0}, "noise_px", "--noise"),
+    ({"landmarks": "ibug49"}, "landmarks", "--landmarks"),
+    ({"data": "real", "landmarks": "all"}, "landmarks", "--landmarks"),
+    ({"lambda_t": -2.0}, "lambda_t", "--lambda"),
+    ({"lambda_c": 1.0}, "lambda_c", "--lambda-c"),
+    ({"jobs": 0}, "jobs", "--jobs"),
+    ({"variants": ()}, "variants", "--variants"),
+    ({"variants": ("DLT-Z",)}, "variants", "--variants"),
+    ({"data": "real", "images": "/nonexistent/dir"}, "images", "--images"),
+    ({"lambda_t_sweep": (1.0, -1.0)}, "lambda_t_sweep", None),
+])
+def test_library_errors_name_the_argument_and_the_cli_the_flag(kw, param, flag):
+    """EvaluationConfig speaks Python (the argument's name, no command-line flag); the command
+    line's message (cli_message) names the flag instead."""
+    from candidefit.cli_common import cli_message
+
+    with pytest.raises(InputError) as exc:
+        EvaluationConfig(**kw).validated()
+    e = exc.value
+    assert e.param == param and "--" not in str(e) and param in e.message
+    cli = cli_message(e)
+    if flag is None:  # no flag: the sweeps are library-only
+        assert cli == str(e)
+    else:
+        assert flag in cli and "--" not in cli.replace(flag, "")
+
+
 def test_failing_fits_are_counted_not_dropped(model):
     scheme = get_scheme("ibug68", model)
     bad = RealFace("broken", np.full((68, 2), np.nan), (640, 480))
@@ -315,7 +346,10 @@ def test_folder_without_any_face_is_refused(model, tmp_path):
     (tmp_path / "broken.jpg").write_bytes(b"garbage")
     with pytest.raises(InputError) as exc:
         real_faces(tmp_path, get_scheme("ibug68", model), None, warn=lambda m: None)
-    assert "--images" in str(exc.value) and "\n" not in str(exc.value)
+    assert exc.value.param == "images" and "--" not in str(exc.value) and "\n" not in str(exc.value)
+    from candidefit.cli_common import cli_message
+
+    assert cli_message(exc.value).endswith(": --images: no image with a .pts annotation beside it and no detected face")
 
 
 def test_an_interrupted_parallel_run_terminates_its_workers(model):

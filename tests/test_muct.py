@@ -298,14 +298,21 @@ def test_too_few_points_depends_on_the_variants(tmp_path, model):
 def test_muct_options_are_checked(tmp_path):
     from candidefit.evaluation import EvaluationConfig
 
-    with pytest.raises(InputError, match="--muct"):
+    from candidefit.cli_common import cli_message
+
+    # the library names the Python argument; the command line's message names the flag
+    with pytest.raises(InputError, match="^.*none.csv: muct: no such file$") as exc:
         EvaluationConfig(data="muct", muct=tmp_path / "none.csv").validated()
-    with pytest.raises(InputError, match="--subset"):
+    assert exc.value.param == "muct" and cli_message(exc.value).endswith("none.csv: --muct: no such file")
+    with pytest.raises(InputError, match="^subset must be one of") as exc:
         EvaluationConfig(data="muct", subset="side").validated()
-    with pytest.raises(InputError, match="--faces"):
+    assert cli_message(exc.value).startswith("--subset must be one of")
+    with pytest.raises(InputError, match="^faces must be a whole number") as exc:
         EvaluationConfig(data="muct", faces=0).validated()
-    with pytest.raises(InputError, match="muct68"):
+    assert cli_message(exc.value) == "--faces must be a whole number >= 1, got 0"
+    with pytest.raises(InputError, match="^landmarks must be muct68 for MUCT data, got all$") as exc:
         EvaluationConfig(data="muct", landmarks="all").validated()
+    assert cli_message(exc.value) == "--landmarks must be muct68 for MUCT data, got all"
     if MUCT.is_file():
         c = EvaluationConfig(data="muct", muct=MUCT).validated()
         assert c.landmarks == "muct68" and not c.sweeps

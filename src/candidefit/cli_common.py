@@ -23,7 +23,11 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 #: (its ``param``); :func:`cli_message` rewrites the message with the flag.
 FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--camera",
               "focal_length": "--focal-length", "contour": "--contour", "method": "--method",
-              "image_size": "--image-size", "prior": "--prior"}
+              "image_size": "--image-size", "prior": "--prior",
+              # evaluate (EvaluationConfig and the MUCT reader)
+              "data": "--data", "trials": "--trials", "seed": "--seed", "noise_px": "--noise",
+              "landmarks": "--landmarks", "jobs": "--jobs", "variants": "--variants",
+              "images": "--images", "muct": "--muct", "subset": "--subset", "faces": "--faces"}
 
 
 def cli_message(exc) -> str:

@@ -194,43 +194,45 @@ class EvaluationConfig:
     def validated(self) -> "EvaluationConfig":
         """Refuse nonsensical options with one :class:`InputError` line naming the option."""
         if self.data not in DATA_KINDS:
-            raise InputError(f"--data must be synthetic, real or muct, got {self.data!r}")
+            raise InputError(f"data must be synthetic, real or muct, got {self.data!r}", param="data")
         if self.data == "muct":
             return self._validated_muct()
         if not (isinstance(self.trials, (int, np.integer)) and self.trials >= 1):
-            raise InputError(f"--trials must be a whole number >= 1, got {self.trials!r}")
+            raise InputError(f"trials must be a whole number >= 1, got {self.trials!r}", param="trials")
         if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
-            raise InputError(f"--seed must be a whole number >= 0, got {self.seed!r}")
+            raise InputError(f"seed must be a whole number >= 0, got {self.seed!r}", param="seed")
         if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
-            raise InputError(f"--noise must be a finite number of pixels >= 0, got {self.noise_px}")
+            raise InputError(f"noise_px must be a finite number of pixels >= 0, got {self.noise_px}", param="noise_px")
         if self.landmarks not in ("ibug68", "all"):
-            raise InputError(f"--landmarks must be ibug68 or all, got {self.landmarks!r}")
+            raise InputError(f"landmarks must be ibug68 or all, got {self.landmarks!r}", param="landmarks")
         if self.data == "real" and self.landmarks != "ibug68":
-            raise InputError("--landmarks all needs --data synthetic (the .pts annotations have 68 points)")
-        for name, v in (("--lambda", self.lambda_t),) + tuple(("--lambda (sweep)", x) for x in self.lambda_t_sweep):
+            raise InputError("landmarks all needs synthetic data (the .pts annotations have 68 points)",
+                             param="landmarks")
+        for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
             if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"{name} must be a finite number >= 0, got {v}")
-        for name, v in (("--lambda-c", self.lambda_c),) + tuple(("--lambda-c (sweep)", x) for x in self.lambda_c_sweep):
+                raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
+        for name, v in (("lambda_c", self.lambda_c),) + tuple(("lambda_c_sweep", x) for x in self.lambda_c_sweep):
             if not (math.isfinite(v) and 0.0 < v < 1.0):
-                raise InputError(f"{name} must be strictly between 0 and 1, got {v}")
+                raise InputError(f"{name} must be strictly between 0 and 1, got {v}", param=name)
         for v in self.noise_sweep:
             if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"noise sweep levels must be >= 0 pixels, got {v}")
+                raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
         if not (isinstance(self.jobs, (int, np.integer)) and self.jobs >= 1):
-            raise InputError(f"--jobs must be a whole number >= 1, got {self.jobs!r}")
+            raise InputError(f"jobs must be a whole number >= 1, got {self.jobs!r}", param="jobs")
         if not self.variants:
-            raise InputError("--variants: give at least one variant")
+            raise InputError("variants: give at least one variant", param="variants")
         names = []
         for v in self.variants:
             try:
                 names.append(get_method(v).name)
             except InputError:
-                raise InputError(f"--variants: unknown variant {v!r}; choose from {', '.join(VARIANTS)}") from None
+                raise InputError(f"variants: unknown variant {v!r}; choose from {', '.join(VARIANTS)}",
+                                 param="variants") from None
         images = self.images
         if self.data == "real":
             images = Path(images) if images is not None else default_images_dir()
             if not images.is_dir():
-                raise InputError("--images: not a directory", images)
+                raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
         return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
@@ -241,14 +243,14 @@ class EvaluationConfig:
         from .muct import MUCT_SUBSETS, default_muct_path
 
         if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
-            raise InputError(f"--data muct uses the muct68 scheme, got --landmarks {self.landmarks}")
+            raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
-            raise InputError(f"--subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}")
+            raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}", param="subset")
         if self.faces is not None and not (isinstance(self.faces, (int, np.integer)) and self.faces >= 1):
-            raise InputError(f"--faces must be a whole number >= 1, got {self.faces!r}")
+            raise InputError(f"faces must be a whole number >= 1, got {self.faces!r}", param="faces")
         muct = Path(self.muct) if self.muct is not None else default_muct_path()
         if not muct.is_file():
-            raise InputError("--muct: no such file", muct)
+            raise InputError("muct: no such file", muct, param="muct")
         # the options shared with the other data kinds (λ_t, λ_c, jobs, variants) are checked as usual
         checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
@@ -512,7 +514,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                                          "dlib", str(img)))
     faces = annotated + detected
     if not faces:
-        raise InputError("--images: no image with a .pts annotation beside it and no detected face", images)
+        raise InputError("images: no image with a .pts annotation beside it and no detected face", images,
+                         param="images")
     return faces
 
 

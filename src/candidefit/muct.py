@@ -390,7 +390,7 @@ def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None =
     list of MuctFace
     """
     if subset not in MUCT_SUBSETS:
-        raise InputError(f"--subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}")
+        raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
     out = [f for f in faces if subset == "all" or (f.info.camera == "a" and not f.info.mirrored)]
     out.sort(key=_order_key)
     return out if n is None else out[:n]

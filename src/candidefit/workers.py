@@ -87,7 +87,7 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
                 yield fut.result()
             except BrokenProcessPool as exc:  # a worker was killed (out of memory, a signal)
                 raise CandidefitError(f"{what} worker process died ({exc}); nothing was written; "
-                                      "try fewer --jobs") from None
+                                      "try fewer jobs") from None
     except BaseException:
         if ex is not None:
             _terminate_workers(ex)
