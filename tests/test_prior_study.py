@@ -66,7 +66,7 @@ def test_prior_study_with_two_workers_gives_the_same_numbers(model):
     two = run_prior_study(model, configs, jobs=2, progress=lambda done, total: seen.append((done, total)), **kw)
     assert seen == [(1, 2), (2, 2)]
     assert [r["label"] for r in two["rows"]] == ["A6-WP", "normals λ_t=10"]
-    for a, b in zip(one["rows"], two["rows"]):
+    for a, b in zip(one["rows"], two["rows"], strict=True):
         assert {k: v for k, v in a.items() if k not in _TIMINGS} == {k: v for k, v in b.items() if k not in _TIMINGS}
     assert {k: v for k, v in one.items() if k not in ("rows", "wall_time_s")} == \
         {k: v for k, v in two.items() if k not in ("rows", "wall_time_s")}

@@ -49,7 +49,6 @@ calling process), so the results (all but the times) are identical for any ``job
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
