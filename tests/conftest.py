@@ -30,3 +30,18 @@ def model_path(shared_dir: Path) -> Path:
 def model(model_path: Path) -> CandideModel:
     """The shipped CANDIDE-3 model (read once per test session)."""
     return load_model(model_path)
+
+
+@pytest.fixture(scope="module")
+def fast_detector():
+    """One dlib detector (``upsample=0``), built once and returned by every ``DlibDetector(...)``
+    call while the module's tests run, so that forked command runs (``forked_cli``) skip the
+    few seconds of loading dlib's models."""
+    pytest.importorskip("dlib")
+    pytest.importorskip("cv2")
+    import candidefit.detect as detect
+
+    det = detect.DlibDetector(upsample=0)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(detect, "DlibDetector", lambda *a, **k: det)
+        yield det

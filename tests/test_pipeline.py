@@ -248,7 +248,7 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     frames = [f for _, _, f in iter_video_frames(out / "clip_overlay.mp4")]
     assert len(frames) == 5
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["clip_track.csv", "clip_overlay.mp4"] + (["clip_track.parquet"] if _has_pyarrow() else []))
+        ["clip_track.csv", "clip_track.json", "clip_overlay.mp4"] + (["clip_track.parquet"] if _has_pyarrow() else []))
     if _has_pyarrow():  # the Parquet table holds the same rows and columns as the CSV
         import pyarrow.parquet as pq
 

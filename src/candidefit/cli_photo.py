@@ -5,8 +5,15 @@ They are plain Typer command functions; :mod:`candidefit.cli` registers them
 an image without a face, a corrupt video, a file that cannot be written) is printed as one
 line ``candidefit: error: FILE: message`` on stderr and the other inputs are still processed.
 
+Every exception while one input is processed (a bug included) is reported against that input
+on one line, and the batch goes on. Inputs of the same file stem get distinct output names
+(``x``, ``x-2``, in input order; a warning line says so, and ``notes`` in the JSON).
+
 Exit status: 0 when every input was processed, 1 when some failed, 2 when nothing could be
-done (every input failed, a bad option, or an output folder that cannot be written).
+done (every input failed, a bad option, or an output folder that cannot be written), 128 +
+the signal number when interrupted by SIGINT (130) or SIGTERM (143): the outputs committed
+so far stay, the input in progress leaves nothing (``track`` keeps its frames done as the
+``NAME_track.partial`` set).
 
 ``--json`` prints exactly one JSON object on stdout: for one input the per-image object
 (``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``, ``outputs``; plus ``error``
@@ -44,8 +51,79 @@ CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more
 MinScoreOpt = typer.Option(None, "--min-score", help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); lower ones are ignored, also by --all-faces.", show_default=False)
 
 
+def _printable(text) -> str:
+    """``text`` with file-name bytes that are not UTF-8 shown as ``\\xff`` escapes."""
+    from .io_utils import shown_path
+
+    return shown_path(str(text))
+
+
 def _error(message) -> None:
-    typer.echo(f"candidefit: error: {message}", err=True)
+    typer.echo(f"candidefit: error: {_printable(message)}", err=True)
+
+
+def _warning(message) -> None:
+    typer.echo(f"candidefit: warning: {_printable(message)}", err=True)
+
+
+def _echo(message) -> None:
+    typer.echo(_printable(message))
+
+
+def _input_error(source, exc: Exception) -> str:
+    """One line reporting ``exc`` against the input ``source``: ``SOURCE: message``.
+
+    An error that names the input already is kept as it is; one naming another file (an
+    output) or none gets the input in front; an unexpected exception (a bug) is shown with
+    its type.
+    """
+    if isinstance(exc, CandidefitError):
+        msg = str(exc)
+        if getattr(exc, "path", None) != str(source):
+            msg = f"{source}: {msg}"
+    else:
+        msg = f"{source}: internal error ({type(exc).__name__}): {exc}"
+    return " ".join(msg.split())
+
+
+def _interruptible(tail: str = "the input in progress was not written"):
+    """Decorator: run the command with SIGINT and SIGTERM raising
+    :class:`candidefit.io_utils.Interrupted` (temporary files are removed on the way out);
+    an interruption is reported on one line, ``candidefit: interrupted (SIGINT): ...``, and
+    the exit status is ``128 + signal``."""
+    import functools
+    import signal
+
+    def wrap(command):
+        @functools.wraps(command)
+        def run(*args, **kwargs):
+            from .io_utils import signals_raise
+
+            with signals_raise():
+                try:
+                    return command(*args, **kwargs)
+                except KeyboardInterrupt as exc:
+                    signum = getattr(exc, "signum", int(signal.SIGINT))
+                    typer.echo(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
+                               f"written are complete, {tail}", err=True)
+                    raise typer.Exit(128 + signum) from None
+
+        return run
+
+    return wrap
+
+
+MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).")
+
+
+def _max_pixels(value: Optional[int]) -> int:
+    from .io_utils import DEFAULT_MAX_PIXELS
+
+    if value is None:
+        return DEFAULT_MAX_PIXELS
+    if value < 0:
+        raise InputError(f"--max-pixels must be 0 (no limit) or positive, got {value}")
+    return value
 
 
 def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None) -> dict:
@@ -88,6 +166,7 @@ def _face_line(k: int, face) -> str:
             f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
 
 
+@_interruptible()
 def fit(
     images: Optional[List[Path]] = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE arguments; nothing is written in the --image/--image-size form without -o)."),
@@ -106,6 +185,7 @@ def fit(
     upsample: Optional[int] = UpsampleOpt,
     cnn: bool = CnnOpt,
     min_score: Optional[float] = MinScoreOpt,
+    max_pixels: Optional[int] = MaxPixelsOpt,
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -116,7 +196,7 @@ def fit(
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
     from .model import load_model
-    from .pipeline import check_output_dir, fit_image, write_outputs
+    from .pipeline import check_output_dir, fit_image, output_names, write_outputs
 
     images = list(images or [])
     if image is not None:
@@ -137,36 +217,44 @@ def fit(
     if out_dir is not None:
         check_output_dir(out_dir)  # an unwritable folder: one line, nothing done (exit 2)
 
+    max_px = _max_pixels(max_pixels)
     detector = None
     inputs: list = images if images else [None]
+    names = output_names([Path(p).stem if p is not None else "landmarks" for p in inputs])
     results: list[dict] = []
     n_ok = n_failed = 0
-    for path in inputs:  # one iteration per photo
+    for path, (name, note) in zip(inputs, names):  # one iteration per photo
+        source = path if path is not None else landmarks
         entry: dict = {"image": None if path is None else str(path), "faces": []}
         try:
+            if note is not None and out_dir is not None:
+                _warning(f"{source}: {note}")
             if landmarks is None and detector is None:
                 from .detect import DlibDetector
 
                 detector = DlibDetector(upsample=upsample, cnn=cnn)
             res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
-                            model=m, options=options, image_size=image_size, min_score=min_score)
+                            model=m, options=options, image_size=image_size, min_score=min_score,
+                            max_pixels=max_px)
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
-            entry = write_outputs(res, out_dir, model=m) if out_dir is not None else res.to_dict()
+            entry = write_outputs(res, out_dir, name=name, model=m) if out_dir is not None else res.to_dict()
             n_ok += 1
             if not json_out:
-                typer.echo(f"{path if path is not None else landmarks}: {len(res.faces)} of "
-                           f"{res.n_detected} face(s) fitted in {res.timing['total']:.2f} s")
+                _echo(f"{source}: {len(res.faces)} of "
+                      f"{res.n_detected} face(s) fitted in {res.timing['total']:.2f} s")
                 for k, face in enumerate(res.faces):
-                    typer.echo(_face_line(k, face))
+                    _echo(_face_line(k, face))
                 if out_dir is not None:
                     o = entry["outputs"]
-                    typer.echo("  wrote " + ", ".join(str(p) for p in [o["json"], o["overlay"], *o["meshes"]] if p))
-        except CandidefitError as exc:
+                    _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], o["overlay"], o["json"]] if p))
+        except Exception as exc:  # noqa: BLE001 - reported against this input; the batch goes on
             n_failed += 1
-            _error(exc)
+            _error(_input_error(source, exc))
             entry["error"] = str(exc)
+        if note is not None and out_dir is not None:
+            entry["notes"] = [note]
         results.append(entry)
     if json_out:
         _print_json(results[0] if len(results) == 1 else {"images": results})
@@ -175,6 +263,7 @@ def fit(
         raise typer.Exit(code)
 
 
+@_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
 def track(
     videos: List[Path] = typer.Argument(..., help="Video files (mp4, avi, mov, mkv...)."),
     output: Path = typer.Option(Path("."), "-o", "--output", help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4."),
@@ -200,8 +289,9 @@ def track(
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""
     from .detect import DlibDetector
+    from .io_utils import Interrupted
     from .model import load_model
-    from .pipeline import check_output_dir, track_video
+    from .pipeline import check_output_dir, output_names, track_video
 
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
@@ -210,24 +300,36 @@ def track(
     check_output_dir(output)
     detector = DlibDetector(upsample=upsample, cnn=cnn)
     summaries, n_ok, n_failed = [], 0, 0
-    for video in videos:  # one iteration per video
+    names = output_names([Path(v).stem for v in videos])
+    for video, (name, note) in zip(videos, names):  # one iteration per video
         entry: dict = {"video": str(video)}
         try:
+            if note is not None:
+                _warning(f"{video}: {note}")
+                entry["notes"] = [note]
             res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
                               share_shape=share_shape, warm_start=warm_start, smooth=smooth, write_video=video_out,
-                              progress=progress and not json_out, max_frames=max_frames, min_score=min_score)
+                              progress=progress and not json_out, max_frames=max_frames, min_score=min_score,
+                              name=name)
             entry.update(res.summary())
             for w in res.warnings:
-                typer.echo(f"candidefit: warning: {w}", err=True)
+                _warning(w)
+            if not res.complete:
+                written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
+                typer.echo(_printable(f"{video}: interrupted after {res.n_frames} frames; "
+                                      + (f"wrote {', '.join(written)} (complete: false)" if written
+                                         else "nothing written")), err=True)
+                raise Interrupted(res.interrupted)
             if res.n_found == 0:
                 raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
             n_ok += 1
             if not json_out:
-                typer.echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
-                           + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else [])]))
-        except CandidefitError as exc:
+                _echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
+                      + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else []),
+                                   res.files["json"]]))
+        except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             n_failed += 1
-            _error(exc)
+            _error(_input_error(video, exc))
             entry["error"] = str(exc)
         summaries.append(entry)
     if json_out:
@@ -260,11 +362,13 @@ def find_demo_images() -> Path:
                      + " (set CANDIDEFIT_SHARED or use --images DIR)")
 
 
+@_interruptible()
 def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
     images_dir: Optional[Path] = typer.Option(None, "--images", help="Folder of the demo photos (default ../shared/images)."),
     method: str = MethodOpt,
     camera: Optional[str] = CameraOpt,
+    max_pixels: Optional[int] = MaxPixelsOpt,
     model: Optional[Path] = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -278,6 +382,7 @@ def demo(
     if not names:
         raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
     options = _options({"method": method, "camera": camera})
+    max_px = _max_pixels(max_pixels)
     m = load_model(model)
     check_output_dir(output)
     detector = DlibDetector()
@@ -286,7 +391,7 @@ def demo(
         path = folder / name
         try:
             t = time.perf_counter()
-            res = fit_image(path, detector, model=m, options=options)  # the default pick
+            res = fit_image(path, detector, model=m, options=options, max_pixels=max_px)  # the default pick
             if not res.faces:
                 raise InputError("no face found", path)
             entry = write_outputs(res, output, model=m)
@@ -295,9 +400,9 @@ def demo(
                          time.perf_counter() - t))
             entries.append(entry)
             n_ok += 1
-        except CandidefitError as exc:
+        except Exception as exc:  # noqa: BLE001 - reported against this photo; the others go on
             n_failed += 1
-            _error(exc)
+            _error(_input_error(path, exc))
             entries.append({"image": str(path), "faces": [], "error": str(exc)})
     if json_out:
         _print_json({"output": str(output), "images": entries})
@@ -305,14 +410,14 @@ def demo(
         from rich.console import Console
         from rich.table import Table
 
-        table = Table(title=f"candidefit demo ({options.method}) -> {output}")
+        table = Table(title=_printable(f"candidefit demo ({options.method}) -> {output}"))
         for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
             table.add_column(col, justify="left" if col == "image" else "right")
         for name, n, p, rmse, ef, dt in rows:
             ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
             table.add_row(name, str(n), ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
         Console().print(table)
-        typer.echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
+        _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
     code = _exit_status(n_ok, n_failed)
     if code:
         raise typer.Exit(code)

@@ -11,18 +11,24 @@ import math
 import os
 import re
 import warnings
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
 from .errors import InputError
-from .io_utils import atomic_path
+from .io_utils import DEFAULT_MAX_PIXELS, atomic_path, atomic_write_bytes, check_regular_file, opencv_path, read_regular_file
 
 __all__ = [
     "read_image",
     "write_image",
+    "encode_image",
+    "image_header_size",
+    "c_stderr_silenced",
+    "DEFAULT_MAX_PIXELS",
+    "count_video_frames",
+    "VideoFrames",
     "draw_overlay",
     "mesh_edges",
     "line_thickness",
@@ -93,13 +99,82 @@ def _jpeg_is_complete(data: bytes) -> bool:
     return False
 
 
-def read_image(path: str | Path) -> np.ndarray:
+#: Bytes per allowed pixel that an image file may hold (16-bit RGBA uncompressed is 8).
+_BYTES_PER_PIXEL = 8
+_MIN_MAX_BYTES = 64 * 2**20
+
+
+@contextmanager
+def c_stderr_silenced() -> Iterator[None]:
+    """Send what C libraries print on file descriptor 2 (``libpng error: ...``, OpenCV's and
+    FFmpeg's messages) to ``/dev/null`` while inside, so that a bad input shows only our one
+    error line. Python's own ``sys.stderr`` is flushed first."""
+    import sys
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable fd 2
+        yield
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 2)
+        finally:
+            os.close(devnull)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def image_header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` of an encoded image from its header alone (Pillow), before decoding.
+
+    Returns None when Pillow is missing or does not know the format (OpenCV may still
+    decode it). An image too large even for Pillow's bomb check counts as ``(inf, 1)``.
+    """
+    try:
+        from PIL import Image
+    except ImportError:
+        return None
+    import io
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: we judge the size ourselves
+            with Image.open(io.BytesIO(data)) as im:
+                return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError:
+        return (math.inf, 1)
+    except Exception:  # noqa: BLE001 - unknown or corrupt header: OpenCV decides
+        return None
+
+
+def _check_pixels(size: tuple, max_pixels: int | None, path) -> None:
+    w, h = size
+    if max_pixels and w * h > max_pixels:
+        dims = f"{w} x {h} = {w * h / 1e6:.1f} MP" if math.isfinite(w) else "more than 178 MP"
+        raise InputError(f"image is {dims}, above --max-pixels {max_pixels} (downscale it, or raise "
+                         f"--max-pixels; 0 = no limit)", path=path)
+
+
+def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
     """Read a photo as an ``HxWx3`` ``uint8`` BGR array.
+
+    The bytes are read by Python (FIFOs and devices refused, the size bounded) and decoded
+    with ``cv2.imdecode``, so any file name works, and the C libraries' messages are
+    silenced (:func:`c_stderr_silenced`).
 
     Parameters
     ----------
     path : str or Path
         Any format OpenCV reads (JPEG, PNG, TIFF, BMP, WebP, ...).
+    max_pixels : int or None
+        Refuse images of more pixels, from the header before decoding where Pillow reads the
+        header (else after decoding); 0 or None: no limit. Also bounds the file size to 8
+        bytes per pixel (at least 64 MB).
 
     Returns
     -------
@@ -108,26 +183,27 @@ def read_image(path: str | Path) -> np.ndarray:
     Raises
     ------
     InputError
-        The file is missing, is a folder, is not an image OpenCV can decode, or is a
-        truncated JPEG.
+        The file is missing, is a folder, FIFO or device, is too large, is not an image
+        OpenCV can decode, or is a truncated JPEG.
     """
     cv2 = _cv2()
-    path = Path(path)
-    if not path.exists():
-        raise InputError("no such image file", path=path)
-    if path.is_dir():
-        raise InputError("is a folder, not an image file", path=path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read image: {exc.strerror or exc}", path=path) from None
+    max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
+    data = read_regular_file(path, max_bytes, "image file")
     if not data:
         raise InputError("image file is empty", path=path)
+    header = image_header_size(data)
+    if header is not None:
+        _check_pixels(header, max_pixels, path)
     if data[:3] == b"\xff\xd8\xff" and not _jpeg_is_complete(data):
         raise InputError("JPEG file is truncated or corrupt (no end-of-image marker)", path=path)
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    with c_stderr_silenced():
+        try:
+            image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:  # e.g. above OpenCV's own pixel limit
+            image = None
     if image is None or image.size == 0:
         raise InputError("not an image file OpenCV can read (unknown format or corrupt data)", path=path)
+    _check_pixels((image.shape[1], image.shape[0]), max_pixels, path)
     return image
 
 
@@ -140,8 +216,31 @@ def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
     return img
 
 
+def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
+    """``image`` encoded in the format of the file suffix ``suffix`` (``'.png'``, ``'.jpg'``, ...).
+
+    Raises
+    ------
+    InputError
+        Unknown suffix (naming ``path``), or OpenCV cannot encode the image.
+    """
+    cv2 = _cv2()
+    image = _check_image(image)
+    if not suffix or not suffix.isascii():
+        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
+    try:
+        ok, buf = cv2.imencode(suffix, image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise InputError(f"cannot write images of type {suffix!r}; use .png or .jpg", path=path)
+    return buf.tobytes()
+
+
 def write_image(path: str | Path, image: np.ndarray) -> Path:
     """Write ``image`` (``uint8`` BGR, BGRA or grey) atomically; the suffix picks the format.
+
+    Encoded in memory (``cv2.imencode``) and written by Python, so any file name works.
 
     Parameters
     ----------
@@ -159,17 +258,10 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     InputError
         Unknown image suffix, or the folder cannot be created or written into.
     """
-    cv2 = _cv2()
     path = Path(path)
-    image = _check_image(image)
-    if not path.suffix or not cv2.haveImageWriter(str(path)):
-        raise InputError(f"cannot write images of type {path.suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
-    ok, buf = cv2.imencode(path.suffix, image)
-    if not ok:
-        raise InputError(f"OpenCV could not encode the image as {path.suffix}", path=path)
+    data = encode_image(image, path.suffix, path)
     try:
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(buf.tobytes())
+        atomic_write_bytes(path, data)
     except OSError as exc:
         raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=path.parent) from None
     return path
@@ -304,11 +396,46 @@ def draw_overlay(
 # --------------------------------------------------------------------------- video
 
 
-def iter_video_frames(path: str | Path) -> Iterator[tuple[int, float, np.ndarray]]:
+class VideoFrames:
+    """The frames of an opened video file, in order: iterate for ``(index, time_s, frame)``.
+
+    Attributes
+    ----------
+    path : Path
+    fps : float
+        The container's frame rate (25 when it declares none).
+    frame_count : int or None
+        The frame count the container declares (an estimate; None if it declares none).
+    """
+
+    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack):
+        self.path = path
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
+        declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        self.frame_count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
+        self._stack = stack
+        self._gen = _frames(cv2, cap, path, first, stack)
+
+    def __iter__(self) -> "VideoFrames":
+        return self
+
+    def __next__(self) -> tuple[int, float, np.ndarray]:
+        return next(self._gen)
+
+    def close(self) -> None:
+        """Release the video (also done when the frames run out)."""
+        self._gen.close()
+        self._stack.close()  # if iteration never started
+
+
+def iter_video_frames(path: str | Path) -> VideoFrames:
     """Frames of a video file, in order.
 
     The file is opened and its first frame decoded before this returns, so a missing, corrupt
-    or empty video raises here rather than on the first iteration.
+    or empty video raises here rather than on the first iteration. Anything but a regular
+    file (a FIFO, ``/dev/zero``) is refused before it is opened; a file name that is not
+    UTF-8 is passed to OpenCV through an ASCII link (:func:`candidefit.io_utils.opencv_path`).
 
     Parameters
     ----------
@@ -317,55 +444,75 @@ def iter_video_frames(path: str | Path) -> Iterator[tuple[int, float, np.ndarray
 
     Returns
     -------
-    iterator of (int, float, ndarray)
-        ``(index, time_s, frame)``: 0-based frame index, presentation time in seconds, and the
-        frame as ``HxWx3`` ``uint8`` BGR. A warning is issued if decoding stops before the
-        frame count the container declares (a truncated file).
+    VideoFrames
+        An iterator of ``(index, time_s, frame)``: 0-based frame index, presentation time in
+        seconds, and the frame as ``HxWx3`` ``uint8`` BGR; also ``fps`` and ``frame_count``.
+        A warning is issued if decoding stops before the frame count the container declares
+        (a truncated file).
 
     Raises
     ------
     InputError
-        Missing file, a folder, a file OpenCV cannot open as a video, or one with no decodable frame.
+        Missing file, a folder or other non-regular file, a file OpenCV cannot open as a
+        video, or one with no decodable frame.
     """
     cv2 = _cv2()
     path = Path(path)
-    if not path.exists():
-        raise InputError("no such video file", path=path)
-    if path.is_dir():
-        raise InputError("is a folder, not a video file", path=path)
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        cap.release()
-        raise InputError("not a video file OpenCV can open (unknown format or corrupt data)", path=path)
-    ok, first = cap.read()
-    if not ok or first is None or first.size == 0:
-        cap.release()
-        raise InputError("video has no decodable frame (empty or corrupt)", path=path)
-    return _frames(cv2, cap, path, first)
+    check_regular_file(path, "video file")
+    stack = ExitStack()
+    try:
+        name = stack.enter_context(opencv_path(path))
+        with c_stderr_silenced():
+            cap = cv2.VideoCapture(name)
+            stack.callback(cap.release)
+            if not cap.isOpened():
+                raise InputError("not a video file OpenCV can open (unknown format or corrupt data)", path=path)
+            ok, first = cap.read()
+        if not ok or first is None or first.size == 0:
+            raise InputError("video has no decodable frame (empty or corrupt)", path=path)
+        return VideoFrames(cv2, cap, path, first, stack)
+    except BaseException:
+        stack.close()
+        raise
 
 
-def _frames(cv2, cap, path: Path, first: np.ndarray) -> Iterator[tuple[int, float, np.ndarray]]:
+def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack) -> Iterator[tuple[int, float, np.ndarray]]:
     fps = cap.get(cv2.CAP_PROP_FPS)
     declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
     index, frame = 0, first
-    try:
+    with stack:  # releases the capture and removes an ASCII link
         while True:
             t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0  # of the frame just read
             if index > 0 and not t > 0:  # backends without timestamps
                 t = index / fps if fps > 0 else float("nan")
             yield index, t, frame
-            ok, frame = cap.read()
+            ok, frame = cap.read()  # not silenced: a progress bar may be drawing on fd 2 meanwhile
             if not ok or frame is None:
                 break
             index += 1
-    finally:
-        cap.release()
     if declared > 0 and index + 1 < declared - 1:  # container counts are estimates: allow 1 off
         warnings.warn(f"{path}: decoded {index + 1} frames, the file declares {int(declared)} (truncated?)", stacklevel=2)
 
 
+def count_video_frames(path: str | Path) -> int:
+    """Frames that can be read back from a video file (every frame is grabbed, not trusted
+    from the container's count); 0 for a file OpenCV cannot open."""
+    cv2 = _cv2()
+    n = 0
+    with opencv_path(path) as name, c_stderr_silenced():
+        cap = cv2.VideoCapture(name)
+        try:
+            if not cap.isOpened():
+                return 0
+            while cap.grab():
+                n += 1
+        finally:
+            cap.release()
+    return n
+
+
 class VideoOverlayWriter:
-    """Write frames to a video file atomically (temporary file renamed on a clean close).
+    """Write frames to a video file, verified and (by default) atomically.
 
     Use as a context manager::
 
@@ -382,14 +529,21 @@ class VideoOverlayWriter:
     fourcc : str, optional
         Four-character codec code; default from :data:`DEFAULT_FOURCC` (``mp4v`` for .mp4,
         ``MJPG`` for .avi).
+    atomic : bool
+        Write a temporary file beside ``path`` and rename it onto ``path`` once verified
+        (default). False: write ``path`` itself, for a caller that owns the temporary name
+        (a :class:`candidefit.io_utils.FileSet`).
 
     Notes
     -----
     The frame size is taken from the first frame; every later frame must have the same size.
-    If the block raises, or no frame was written, no file is left at ``path``.
+    OpenCV's writer reports no write error (a full disk gives a short file silently), so on
+    a clean close the file is read back and its frames counted (:func:`count_video_frames`):
+    fewer than written raises :class:`InputError` and nothing replaces ``path``. If the
+    block raises, or no frame was written, no file is left at ``path``.
     """
 
-    def __init__(self, path: str | Path, fps: float, fourcc: str | None = None):
+    def __init__(self, path: str | Path, fps: float, fourcc: str | None = None, atomic: bool = True):
         self.path = Path(path)
         suffix = self.path.suffix.lower()
         if fourcc is None:
@@ -402,6 +556,7 @@ class VideoOverlayWriter:
             raise InputError(f"video frame rate must be positive, got {fps!r}")
         self.fps = float(fps)
         self.fourcc = fourcc
+        self.atomic = bool(atomic)
         self.frame_size: tuple[int, int] | None = None  # (width, height)
         self.frames_written = 0
         self._stack: ExitStack | None = None
@@ -417,7 +572,7 @@ class VideoOverlayWriter:
             return
         stack = ExitStack()
         try:
-            self._tmp = stack.enter_context(atomic_path(self.path))
+            self._tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
         except OSError as exc:
             raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=self.path.parent) from None
         self._stack = stack
@@ -433,7 +588,8 @@ class VideoOverlayWriter:
         size = (frame.shape[1], frame.shape[0])
         self._open_tmp()
         if self._writer is None:
-            writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*self.fourcc), self.fps, size)
+            with opencv_path(self._tmp) as name, c_stderr_silenced():
+                writer = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, size)
             if not writer.isOpened():
                 writer.release()
                 raise InputError(f"OpenCV cannot write {self.path.suffix} video with codec {self.fourcc!r}", path=self.path)
@@ -444,19 +600,34 @@ class VideoOverlayWriter:
         self.frames_written += 1
 
     def close(self) -> Path:
-        """Finish the file and move it onto ``path``; returns ``path``."""
+        """Finish the file, verify it and move it onto ``path``; returns ``path``."""
         self.__exit__(None, None, None)
         return self.path
 
+    def _verify(self) -> None:
+        n = count_video_frames(self._tmp)
+        if n != self.frames_written:
+            raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
+                             "written (disk full?); no video file made", path=self.path)
+
     def __exit__(self, exc_type, exc, tb) -> bool:
         if self._writer is not None:
-            self._writer.release()
+            with c_stderr_silenced():
+                self._writer.release()
             self._writer = None
         stack, self._stack = self._stack, None
         if stack is None:
             return False
-        if exc_type is None and self.frames_written == 0:
-            err = InputError("no frames were written; no video file made", path=self.path)
+        err = None
+        if exc_type is None:
+            if self.frames_written == 0:
+                err = InputError("no frames were written; no video file made", path=self.path)
+            else:
+                try:
+                    self._verify()
+                except InputError as e:
+                    err = e
+        if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err
         stack.__exit__(exc_type, exc, tb)

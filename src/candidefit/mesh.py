@@ -27,7 +27,7 @@ import numpy as np
 from .errors import InputError
 from .io_utils import atomic_path
 
-__all__ = ["MESH_FILE_TYPES", "to_trimesh", "export_mesh", "read_mesh", "mesh_file_type"]
+__all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
 
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
@@ -123,6 +123,34 @@ def mesh_file_type(path: str | Path, file_type: str | None = None) -> str:
     return ft
 
 
+def mesh_bytes(vertices, triangles, file_type: str, vertex_colors=None, path: str | Path | None = None) -> bytes:
+    """The mesh encoded as a file of type ``file_type`` (OBJ, PLY, GLB, OFF or STL), in memory.
+
+    Parameters
+    ----------
+    vertices : array_like, shape (N, 3)
+    triangles : array_like of int, shape (T, 3)
+    file_type : str
+        One of :data:`MESH_FILE_TYPES` (with or without a dot, any case).
+    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
+    path : str or Path, optional
+        Named by the errors.
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    InputError
+        Unknown file type or bad arrays.
+    """
+    ft = mesh_file_type(path, file_type)
+    mesh = to_trimesh(vertices, triangles, vertex_colors)
+    data = mesh.export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
+    return data.encode("utf-8") if isinstance(data, str) else bytes(data)
+
+
 def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = None,
                 vertex_colors=None) -> Path:
     """Write a mesh file (OBJ, PLY, GLB, OFF or STL), atomically.
@@ -150,11 +178,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
         Unknown file type (naming ``path``), bad arrays, or the file cannot be written.
     """
     path = Path(path)
-    ft = mesh_file_type(path, file_type)
-    mesh = to_trimesh(vertices, triangles, vertex_colors)
-    data = mesh.export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
-    if isinstance(data, str):
-        data = data.encode("utf-8")
+    data = mesh_bytes(vertices, triangles, mesh_file_type(path, file_type), vertex_colors, path)
     try:
         with atomic_path(path) as tmp:
             tmp.write_bytes(data)

@@ -4,19 +4,24 @@ Data flow::
 
     image ─ detector ─▶ Detection (box, 68 landmarks) ─ fit_landmarks ─▶ FitResult
           └────────────────────────────────────────────────────────────▶ FaceFit ─▶ ImageFit
-    ImageFit ─ write_outputs ─▶ NAME.json, NAME_overlay.png, NAME_face{k}.obj / .ply
-    video ─ track_video ─▶ per-frame table (CSV, Parquet), overlay video, TrackResult
+    ImageFit ─ write_outputs ─▶ NAME_overlay.png, NAME_face{k}.obj / .ply, then NAME.json
+    video ─ track_video ─▶ per-frame table (CSV, Parquet), overlay video, then NAME_track.json
 
-Every file is written atomically (:func:`candidefit.io_utils.atomic_path`). Problems with the
-user's input are raised as :class:`candidefit.errors.InputError` naming the file.
+The files of one input are one set, written under temporary names and committed together with
+their JSON manifest last (:class:`candidefit.io_utils.FileSet`); output names are made distinct
+and short enough by :func:`output_names`. Problems with the user's input are raised as
+:class:`candidefit.errors.InputError` naming the file.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
-import json
 import math
+import os
+import re
+import signal
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -27,7 +32,8 @@ import numpy as np
 
 from .errors import InputError
 from .fitting import FitOptions, fit_landmarks
-from .io_utils import atomic_path, atomic_write_text
+from .io_utils import (DEFAULT_MAX_PIXELS, TMP_PREFIX, FileSet, atomic_path, atomic_write_text,
+                       remove_stale_temp_files, signals_deferred, temp_path)
 from .landmarks import LandmarkScheme, get_scheme
 from .model import CandideModel, load_model
 from .result import FitResult, _clean
@@ -44,6 +50,9 @@ __all__ = [
     "table_columns",
     "write_table",
     "check_output_dir",
+    "output_name",
+    "output_names",
+    "MAX_NAME_BYTES",
     "ExponentialSmoother",
     "WarmStart",
     "WarmStartGuard",
@@ -160,11 +169,11 @@ def _fit_options(options: FitOptions | None, fit_kwargs: dict) -> FitOptions:
         raise InputError(f"unknown fit option: {exc}") from None
 
 
-def _load_image(image) -> tuple[np.ndarray, str | None]:
+def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:
     from .imaging import read_image
 
     if isinstance(image, (str, Path)):
-        return read_image(image), str(image)
+        return read_image(image, max_pixels), str(image)
     img = np.asarray(image)
     if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))) \
             or min(img.shape[:2]) < 1:
@@ -195,6 +204,7 @@ def fit_image(
     initial: FitResult | WarmStart | None = None,
     fixed_shape: np.ndarray | None = None,
     min_score: float | None = None,
+    max_pixels: int | None = DEFAULT_MAX_PIXELS,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -227,6 +237,9 @@ def fit_image(
     min_score : float, optional
         Detections scoring below this are dropped (default
         :data:`candidefit.detect.MIN_SCORE_DEFAULT`, ``--min-score``).
+    max_pixels : int or None
+        An image file of more pixels is refused before it is decoded (0 or None: no limit;
+        see :func:`candidefit.imaging.read_image`).
 
     Returns
     -------
@@ -244,7 +257,7 @@ def fit_image(
     opts = _fit_options(options, fit_kwargs)
     timing = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
     if image is not None:
-        img, source = _load_image(image)
+        img, source = _load_image(image, max_pixels)
         size = (int(img.shape[1]), int(img.shape[0]))
     else:
         if image_size is None or landmarks is None:
@@ -308,7 +321,8 @@ def fit_image(
 
 
 def check_output_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed and make sure files can be written into it.
+    """Create ``path`` if needed, make sure files can be written into it, and remove the
+    temporary files earlier runs killed there left (:func:`candidefit.io_utils.remove_stale_temp_files`).
 
     Raises
     ------
@@ -320,12 +334,80 @@ def check_output_dir(path: str | Path) -> Path:
         raise InputError("output folder is a file", path)
     try:
         path.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path / ".candidefit-write-test") as tmp:
-            tmp.write_bytes(b"")
-        (path / ".candidefit-write-test").unlink()
+        with signals_deferred():
+            os.unlink(temp_path(path, ".test"))
     except OSError as exc:
         raise InputError(f"cannot write into output folder: {exc.strerror or exc}", path) from None
+    remove_stale_temp_files(path)
     return path
+
+
+#: Longest output name (bytes of the file-system encoding): file names stay below the usual
+#: 255-byte limit with every suffix added (``_track.partial.parquet``, ``-2``, ``_face12.obj``).
+MAX_NAME_BYTES = 200
+
+
+def _fs_len(text: str) -> int:
+    return len(os.fsencode(text))
+
+
+def output_name(stem: str) -> tuple[str, str | None]:
+    """The output name for an input of file stem ``stem``, and a note if it had to change.
+
+    A stem longer than :data:`MAX_NAME_BYTES` bytes is cut and given ``-`` and 8 hex digits of
+    its SHA-256 (so different long stems stay different); one that starts like candidefit's
+    temporary files (``.candidefit-tmp-``) gets a leading ``_``.
+
+    Returns
+    -------
+    (str, str or None)
+    """
+    name, note = stem, None
+    if _fs_len(name) > MAX_NAME_BYTES:
+        digest = hashlib.sha256(os.fsencode(stem)).hexdigest()[:8]
+        cut = ""
+        for ch in stem:  # keep whole characters
+            if _fs_len(cut + ch) > MAX_NAME_BYTES - 9:
+                break
+            cut += ch
+        name = f"{cut}-{digest}"
+        note = f"output name shortened to {name} (the file name is {_fs_len(stem)} bytes long)"
+    if name.startswith(TMP_PREFIX):
+        name = "_" + name
+        note = f"outputs named {name} (the name of a candidefit temporary file)"
+    return name, note
+
+
+def output_names(stems: Sequence[str]) -> list[tuple[str, str | None]]:
+    """Distinct output names for inputs of the given stems, deterministic in input order.
+
+    The first input of a stem keeps it (shortened by :func:`output_name` if too long); later
+    ones get ``-2``, ``-3``, ... (``a/obama.jpg``, ``b/obama.jpg`` -> ``obama``, ``obama-2``).
+
+    Returns
+    -------
+    list of (str, str or None)
+        The name of each input, and a note when it is not the plain stem.
+    """
+    taken: set[str] = set()
+    out = []
+    for stem in stems:  # one per input
+        base, note = output_name(stem)
+        name, k = base, 1
+        while name in taken:
+            k += 1
+            name = f"{base}-{k}"
+        if name != base:
+            note = f"outputs named {name} (an earlier input has the name {base})"
+        taken.add(name)
+        out.append((name, note))
+    return out
+
+
+def _owned_by(name: str, pattern: str) -> Callable[[str], bool]:
+    """Which file names belong to the output set of ``name`` (``pattern``: the suffixes)."""
+    rx = re.compile(re.escape(name) + pattern)
+    return lambda n: rx.fullmatch(n) is not None
 
 
 def _face_thickness(shape, landmarks: np.ndarray) -> int:
@@ -368,56 +450,87 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
     return out
 
 
+_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl))"
+
+
 def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
                   overlay: bool = True) -> dict[str, Any]:
-    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` atomically.
+    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set.
+
+    The files are written under temporary names and committed together, ``NAME.json`` last
+    (:class:`candidefit.io_utils.FileSet`): files of an earlier result of the same name that
+    this one does not have (``NAME_face1.*`` of an earlier ``--all-faces`` run) are removed in
+    the same commit, and if anything fails (or the run is interrupted) no file of this set is
+    left and the earlier set stays as it was.
 
     Parameters
     ----------
     fit : ImageFit
     out_dir : str or Path
-        Created if missing.
+        Created if missing (:func:`check_output_dir` also checks it can be written into).
     name : str, optional
         File stem; default the image file's stem (``'landmarks'`` without an image file).
     model : CandideModel, optional
         Triangles for the overlay and meshes (default: the result's).
     meshes : sequence of str
-        Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`).
+        Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`); a
+        face without a head pose gets none (its JSON warnings say why).
     overlay : bool
         Write the overlay (skipped when there is no image).
 
     Returns
     -------
     dict
-        The JSON object written (``fit.to_dict()`` plus ``outputs``: the files written).
+        The JSON object written: ``fit.to_dict()`` plus ``outputs``: ``name``, ``json``,
+        ``overlay``, ``meshes`` (paths) and ``files`` (``name``, ``bytes``, ``sha256`` of
+        every file of the set but the JSON).
+
+    Raises
+    ------
+    InputError
+        A file cannot be written (naming it); nothing of this set is left.
     """
-    from .imaging import write_image
-    from .mesh import export_mesh
+    from .imaging import encode_image
+    from .mesh import mesh_bytes
 
     out_dir = Path(out_dir)
-    stem = name or (Path(fit.source).stem if fit.source else "landmarks")
-    outputs: dict[str, Any] = {"json": str(out_dir / f"{stem}.json"), "overlay": None, "meshes": []}
-    if overlay and fit.image is not None:
-        path = out_dir / f"{stem}_overlay.png"
-        write_image(path, overlay_image(fit, model))
-        outputs["overlay"] = str(path)
-    for k, face in enumerate(fit.faces):
-        r = face.result
-        if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
-            continue
-        tri = model.triangles if model is not None else r.triangles
-        for ext in meshes:
-            path = out_dir / f"{stem}_face{k}.{ext}"
-            export_mesh(r.camera_vertices(), tri, path)
-            outputs["meshes"].append(str(path))
-    d = fit.to_dict()
-    d["outputs"] = outputs
     try:
-        atomic_write_text(out_dir / f"{stem}.json", json.dumps(d, indent=2, allow_nan=False) + "\n")
+        out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot write JSON: {exc.strerror or exc}", out_dir / f"{stem}.json") from None
+        raise InputError(f"cannot create output folder: {exc.strerror or exc}", out_dir) from None
+    stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
+    outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
+                               "meshes": []}
+    with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
+        if overlay and fit.image is not None:
+            fname = f"{stem}_overlay.png"
+            _write_bytes(files.temp(fname), encode_image(overlay_image(fit, model), ".png", out_dir / fname),
+                         out_dir / fname)
+            outputs["overlay"] = str(out_dir / fname)
+        for k, face in enumerate(fit.faces):
+            r = face.result
+            if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+                continue
+            tri = model.triangles if model is not None else r.triangles
+            vertices = r.camera_vertices()
+            for ext in meshes:
+                fname = f"{stem}_face{k}.{ext}"
+                _write_bytes(files.temp(fname), mesh_bytes(vertices, tri, ext, path=out_dir / fname),
+                             out_dir / fname)
+                outputs["meshes"].append(str(out_dir / fname))
+        d = fit.to_dict()
+        outputs["files"] = files.listing()
+        d["outputs"] = outputs
+        files.commit(d)
     return d
+
+
+def _write_bytes(tmp: Path, data: bytes, shown_as: Path) -> None:
+    try:
+        tmp.write_bytes(data)
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", shown_as) from None
 
 
 # --------------------------------------------------------------------------- video tracking
@@ -679,8 +792,50 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     return row
 
 
+def _csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _have_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _write_parquet(rows: Sequence[dict], columns: Sequence[str], path: Path) -> None:
+    """Encode in memory and write with Python (pyarrow takes no non-UTF-8 file name)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pydict({c: [r.get(c) for r in rows] for c in columns}), sink)
+    path.write_bytes(sink.getvalue().to_pybytes())
+
+
+def _write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Path,
+                       parquet_path: Path | None, shown_as: Path) -> None:
+    """Write the table straight into the given (temporary) files."""
+    try:
+        csv_path.write_text(_csv_text(rows, columns), encoding="utf-8")
+        if parquet_path is not None:
+            _write_parquet(rows, columns, parquet_path)
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", shown_as) from None
+
+
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
     """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports).
+
+    Each file is written atomically (:func:`candidefit.io_utils.atomic_path`).
 
     Returns
     -------
@@ -688,26 +843,19 @@ def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) 
         The files written.
     """
     path = Path(path)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                    for k, v in row.items()})
     try:
-        atomic_write_text(path, buf.getvalue())
+        atomic_write_text(path, _csv_text(rows, columns))
     except OSError as exc:
         raise InputError(f"cannot write table: {exc.strerror or exc}", path) from None
     written = [path]
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
+    if not _have_pyarrow():
         return written
-    data = {c: [r.get(c) for r in rows] for c in columns}
     pq_path = path.with_suffix(".parquet")
-    with atomic_path(pq_path) as tmp:
-        pq.write_table(pa.Table.from_pydict(data), tmp)
+    try:
+        with atomic_path(pq_path) as tmp:
+            _write_parquet(rows, columns, tmp)
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", pq_path) from None
     written.append(pq_path)
     return written
 
@@ -725,12 +873,17 @@ class TrackResult:
         The shared shape parameters once settled (None if fewer than ``settle_frames`` frames
         had a face).
     files : dict
-        ``table`` (list of paths), ``video`` (path or None), ``json`` (path or None).
+        ``name`` (the output name), ``table`` (list of paths), ``video`` (path or None),
+        ``json`` (the manifest, or None when nothing was written).
     warnings : list of str
         E.g. a truncated video, warm starts rejected.
     warm_start_rejected : list of (int, str)
         Frames whose warm-started fit the :class:`WarmStartGuard` rejected (they were fitted
         cold), with the reason.
+    complete : bool
+        False for a run interrupted before the end (its table is the ``.partial`` set).
+    interrupted : int or None
+        The signal number that interrupted the run (``signal.SIGINT``, ``signal.SIGTERM``).
     """
 
     rows: list
@@ -739,6 +892,8 @@ class TrackResult:
     files: dict
     warnings: list
     warm_start_rejected: list = field(default_factory=list)
+    complete: bool = True
+    interrupted: int | None = None
 
     @property
     def n_frames(self) -> int:
@@ -749,9 +904,11 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), shared
-        shape, files, warnings."""
+        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), ``complete``,
+        ``interrupted_by``, shared shape, files, warnings."""
         return _clean({"frames": self.n_frames, "frames_with_face": self.n_found,
+                       "complete": self.complete,
+                       "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
                        "warm_start_rejected": len(self.warm_start_rejected),
                        "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
@@ -773,6 +930,7 @@ def track_video(
     write_video: bool = True,
     progress: bool = False,
     max_frames: int | None = None,
+    name: str | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
     min_score: float | None = None,
     **fit_kwargs,
@@ -816,16 +974,26 @@ def track_video(
         Called as ``on_frame(index, face)`` after every frame (``face`` None without a face).
     min_score : float, optional
         Lowest detector score of a face (:func:`fit_image`).
+    name : str, optional
+        Output name (default the video's stem, see :func:`output_name`).
 
     Returns
     -------
     TrackResult
+        The files are one set committed together (:class:`candidefit.io_utils.FileSet`), the
+        manifest ``NAME_track.json`` last; the overlay video is read back and its frames
+        counted before it replaces anything. Interrupted (KeyboardInterrupt: SIGINT, or
+        SIGTERM inside :func:`candidefit.io_utils.signals_raise`) after some frames: the
+        table of the frames done is committed as the separate set ``NAME_track.partial.json``
+        / ``NAME_track.partial.csv`` (``complete`` false, no video; an earlier complete set
+        stays) and returned with ``complete`` False; the caller decides whether to stop.
 
     Raises
     ------
     InputError
         Missing, corrupt or empty video (before anything is written), bad options, an output
-        folder that cannot be written.
+        folder that cannot be written, an overlay video that reads back short (nothing of the
+        set is then written and an earlier set stays).
     """
     from .imaging import VideoOverlayWriter, iter_video_frames
 
@@ -838,15 +1006,9 @@ def track_video(
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         frames = iter_video_frames(video)  # raises on a missing/corrupt video
-        import cv2
-
-        cap = cv2.VideoCapture(str(video))
-        fps = cap.get(cv2.CAP_PROP_FPS)
-        total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
-        cap.release()
-        fps = fps if fps and math.isfinite(fps) and fps > 0 else 25.0
+        fps, total = frames.fps, frames.frame_count
         out_dir = check_output_dir(out_dir)
-        stem = video.stem
+        stem = name if name is not None else output_name(video.stem)[0]
         columns = table_columns(model)
         rows: list[dict] = []
         shapes: list[np.ndarray] = []
@@ -854,9 +1016,11 @@ def track_video(
         previous: FitResult | None = None
         guard = WarmStartGuard()
         rejected: list[tuple[int, str]] = []
-        files: dict[str, Any] = {"table": [], "video": None}
-        writer = VideoOverlayWriter(out_dir / f"{stem}_overlay.mp4", fps) if write_video else None
+        fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
+                       previous=[f"{stem}_track.partial.json"])
+        writer = VideoOverlayWriter(fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False) if write_video else None
         bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
+        interrupted: int | None = None
         try:
             if writer is not None:
                 writer.__enter__()
@@ -891,24 +1055,81 @@ def track_video(
                     fixed_shape = np.median(np.array(shapes), axis=0)
                 if bar is not None:
                     bar.advance()
+        except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
+            interrupted = getattr(exc, "signum", int(signal.SIGINT))
+            if writer is not None:
+                writer.__exit__(type(exc), exc, exc.__traceback__)
         except BaseException as exc:
             if writer is not None:
                 writer.__exit__(type(exc), exc, exc.__traceback__)
+            fset.discard()
             raise
         finally:
             frames.close()
             if bar is not None:
                 bar.stop()
-        if writer is not None:
-            writer.__exit__(None, None, None)
-            files["video"] = str(writer.path)
-        files["table"] = [str(p) for p in write_table(rows, columns, out_dir / f"{stem}_track.csv")]
+        try:
+            return _commit_track(fset, writer, video, stem, rows, columns, fixed_shape, wlist, rejected,
+                                 interrupted)
+        except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
+            if interrupted is not None or fset.committed:
+                raise
+            fset.discard()
+            return _commit_track(fset, None, video, stem, rows, columns, fixed_shape, wlist, rejected,
+                                 getattr(exc, "signum", int(signal.SIGINT)))
+        finally:
+            fset.discard()
+
+
+def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
+    """The warnings of a tracked video: those issued (a truncated video, ...) and the warm starts rejected."""
     caught = [str(w.message) for w in wlist]
     if rejected:
         reasons = sorted({r for _, r in rejected})
         caught.append(f"warm start rejected on {len(rejected)} of {len(rows)} frames "
                       f"({', '.join(reasons)}); those frames were fitted cold")
-    return TrackResult(rows, columns, fixed_shape, files, caught, rejected)
+    return caught
+
+
+_TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet)|_overlay\.mp4)"
+_PARTIAL_FILES = r"_track\.partial\.(csv|parquet)"
+
+
+def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, columns: list,
+                  shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None) -> TrackResult:
+    """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
+    ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
+    or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
+    (``complete: false``) with ``NAME_track.partial.csv`` (+ ``.parquet``) and no video, which
+    leaves an earlier complete set in place."""
+    out_dir = fset.folder
+    partial = interrupted is not None
+    files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
+    if partial:
+        fset.discard()  # the overlay video of the frames done is not kept
+        if not rows:
+            return TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
+                               complete=False, interrupted=interrupted)
+        target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
+        base = f"{stem}_track.partial"
+    else:
+        if writer is not None:
+            writer.close()  # verified: raises if the file reads back short
+            files["video"] = str(out_dir / f"{stem}_overlay.mp4")
+        target, base = fset, f"{stem}_track"
+    with target:
+        names = [f"{base}.csv"] + ([f"{base}.parquet"] if _have_pyarrow() else [])
+        temps = [target.temp(n) for n in names]
+        _write_table_files(rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
+        files["table"] = [str(out_dir / n) for n in names]
+        files["json"] = str(out_dir / target.manifest)
+        result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
+                             complete=not partial, interrupted=interrupted)
+        doc = {"video": str(video), **result.summary()}
+        doc.pop("files")
+        doc["outputs"] = {**files, "files": target.listing()}
+        target.commit(doc)
+    return result
 
 
 def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
