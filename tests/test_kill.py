@@ -90,9 +90,10 @@ def _check_interrupted_message(stderr: str, sig: int) -> None:
     lines = stderr.splitlines()
     if sig == signal.SIGINT and not lines:
         return
-    if sig == signal.SIGINT and lines == ["candidefit: interrupted"]:  # cli.main's, outside the command
-        return
-    assert lines[-1].startswith(f"candidefit: interrupted ({signal.Signals(sig).name})"), stderr
+    if sig == signal.SIGINT:  # candidefit.cli.main's one line for exit status 130
+        assert lines[-1] == "candidefit: interrupted" or lines[-1].startswith("candidefit: interrupted (SIGINT)"), stderr
+    else:
+        assert lines[-1].startswith(f"candidefit: interrupted ({signal.Signals(sig).name})"), stderr
     assert all(("complete: false" in ln or "nothing written" in ln) and ": interrupted after " in ln
                for ln in lines[:-1]), stderr  # track's line naming the partial set
 
@@ -230,8 +231,7 @@ def test_real_process_sigint_track(clip, tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     lines = err.decode().splitlines()
-    assert "complete: false" in lines[-2] and lines[-1].startswith("candidefit: interrupted (SIGINT)")
-    assert "NAME_track.partial.csv" in lines[-1]
+    assert "complete: false" in lines[-2] and lines[-1] == "candidefit: interrupted" and len(lines) == 2, err
     check_set(out / "clip_track.partial.json")
     d = json.loads((out / "clip_track.partial.json").read_text())
     assert d["complete"] is False and 1 <= d["frames"] < 300 and d["interrupted_by"] == "SIGINT"

@@ -104,6 +104,8 @@ def _interruptible(tail: str = "the input in progress was not written"):
                     return command(*args, **kwargs)
                 except KeyboardInterrupt as exc:
                     signum = getattr(exc, "signum", int(signal.SIGINT))
+                    if signum == signal.SIGINT:  # candidefit.cli.main prints its one line for 130
+                        raise typer.Exit(130) from None
                     typer.echo(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
                                f"written are complete, {tail}", err=True)
                     raise typer.Exit(128 + signum) from None
