@@ -165,7 +165,7 @@ def test_track_killed(sig, clip, fast_detector, warm, tmp_path):
         if partial.exists():
             check_set(partial)
             d = json.loads(partial.read_text())
-            assert d["complete"] is False and 1 <= d["frames"] < frames
+            assert d["complete"] is False and 1 <= d["frames"] <= frames  # all: cut while finishing
             assert d["interrupted_by"] in ("SIGINT", "SIGTERM")
 
     def snapshot():
