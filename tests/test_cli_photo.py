@@ -89,7 +89,7 @@ def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
     assert len(lines) == 3
     assert "notes.jpg" in lines[0] and "not an image" in lines[0]
     assert "blank.png" in lines[1] and "no face" in lines[1]
-    assert "missing.png" in lines[2] and "no such" in lines[2]
+    assert "missing.png" in lines[2] and "image file not found" in lines[2]
     assert (tmp_path / "face_overlay.png").is_file() and not (tmp_path / "blank.json").exists()
 
 

@@ -34,8 +34,9 @@ def test_min_score_drops_weak_detections_also_for_all_faces():
     assert select_faces([seat]) == []
     assert select_faces([seat], min_score=0.0) == [seat]
     assert select_faces([]) == []
-    with pytest.raises(InputError, match="min-score"):
+    with pytest.raises(InputError, match="^min_score must be a finite number, got nan$") as exc:
         select_faces([face], min_score=float("nan"))
+    assert exc.value.param == "min_score"
 
 
 def test_score_overrules_size_only_for_much_weaker_evidence():

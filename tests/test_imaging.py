@@ -44,7 +44,7 @@ def _raises_naming(path, func=read_image):
 
 def test_read_image_missing_file(tmp_path):
     err = _raises_naming(tmp_path / "nope.jpg")
-    assert "no such" in err.message
+    assert err.message == "image file not found"
 
 
 def test_read_image_text_file(tmp_path):

@@ -26,7 +26,8 @@ from forked_cli import run_cli  # noqa: E402
 
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.imaging import VideoOverlayWriter, count_video_frames, read_image, write_image  # noqa: E402
-from candidefit.io_utils import TMP_PREFIX, FileSet, read_regular_file, remove_stale_temp_files  # noqa: E402
+from candidefit.io_utils import TMP_PREFIX, FileSet, remove_stale_temp_files  # noqa: E402
+from candidefit.safe_io import read_regular_file  # noqa: E402
 from candidefit.pipeline import (  # noqa: E402
     MAX_NAME_BYTES,
     check_output_dir,
@@ -247,7 +248,7 @@ def test_fifo_and_device_are_refused_before_reading(tmp_path, small_photo, fast_
     os.mkfifo(tmp_path / "pipe.png")
     os.mkfifo(tmp_path / "pipe.mp4")
     with pytest.raises(InputError, match="FIFO"):
-        read_regular_file(tmp_path / "pipe.png", 100, "image file")
+        read_regular_file(tmp_path / "pipe.png", 100, "image")
     r = run_cli(["fit", tmp_path / "pipe.png", "/dev/zero", small_photo, "-o", tmp_path / "out",
                  "--method", "A6-WP"], tmp_path, timeout=60)
     assert r.status == 1 and len(r.error_lines) == 2, r.stderr
@@ -296,7 +297,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
         read_image(jpg, max_pixels=1000)
     big = tmp_path / "big.bmp"
     big.write_bytes(b"BM" + bytes(64 * 2**20))  # over the 64 MB floor of the byte bound
-    with pytest.raises(InputError, match="above the limit"):
+    with pytest.raises(InputError, match="image file too large"):
         read_image(big, max_pixels=1000)
 
 

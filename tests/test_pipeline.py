@@ -165,7 +165,7 @@ def test_fit_image_bad_input(tmp_path, model, shared_dir):
         fit_image(tmp_path / "notes.jpg", landmarks=shared_dir / "images" / "einstein.pts", model=model)
     with pytest.raises(InputError, match="detector"):
         fit_image(np.zeros((50, 50, 3), np.uint8), None, model=model)
-    with pytest.raises(InputError, match="image size"):
+    with pytest.raises(InputError, match="image_size"):
         fit_image(None, landmarks=shared_dir / "images" / "einstein.pts", model=model)
     with pytest.raises(InputError, match="49"):
         fit_image(None, landmarks=np.zeros((68, 2)), scheme="ibug49", image_size=(10, 10), model=model)

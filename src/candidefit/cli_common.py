@@ -24,6 +24,9 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--camera",
               "focal_length": "--focal-length", "contour": "--contour", "method": "--method",
               "image_size": "--image-size", "prior": "--prior",
+              # fit and track (pipeline and detect)
+              "smooth": "--smooth", "settle_frames": "--settle-frames", "min_score": "--min-score",
+              "upsample": "--upsample",
               # evaluate (EvaluationConfig and the MUCT reader)
               "data": "--data", "trials": "--trials", "seed": "--seed", "noise_px": "--noise",
               "landmarks": "--landmarks", "jobs": "--jobs", "variants": "--variants",

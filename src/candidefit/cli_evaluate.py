@@ -169,8 +169,6 @@ def evaluate(
 
         print_json(_clean(s))
         return
-    from rich.table import Table
-
     con = Console()
     if not con.is_terminal:
         con = Console(width=170)  # a pipe or file gets the whole table, unsquashed
@@ -184,12 +182,7 @@ def evaluate(
         title = (f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
                  + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else "")) if g is None \
             else f"real faces, group {g}: {len(block['faces'])}"
-        t = Table(title=title)
-        for i, h in enumerate(headers):
-            t.add_column(h, justify="left" if i == 0 else "right")
-        for r in rows:
-            t.add_row(*r)
-        con.print(t)
+        con.print(_table(title, headers, rows))
         comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
         if comp and comp["mse_reduction_pct"] is not None:
             con.print(("" if g is None else f"[{g}] ")
@@ -201,19 +194,24 @@ def evaluate(
     con.print(f"{s['fits']} fits in {s['wall_time_s']:.1f} s")
 
 
-def _print_muct(con, s: dict) -> None:
-    """The MUCT tables: paper protocol beside the paper, all faces, per camera, targets."""
+def _table(title: str, headers: list, rows: list):
+    """A rich table: the first column left-aligned, the numbers right-aligned."""
     from rich.table import Table
 
+    t = Table(title=title)
+    for i, h in enumerate(headers):
+        t.add_column(h, justify="left" if i == 0 else "right")
+    for r in rows:
+        t.add_row(*r)
+    return t
+
+
+def _print_muct(con, s: dict) -> None:
+    """The MUCT tables: paper protocol beside the paper, all faces, per camera, targets."""
     from .report import muct_tables
 
     for title, (headers, rows) in muct_tables(s).items():
-        t = Table(title=title)
-        for i, h in enumerate(headers):
-            t.add_column(h, justify="left" if i == 0 else "right")
-        for r in rows:
-            t.add_row(*r)
-        con.print(t)
+        con.print(_table(title, headers, rows))
     if s["skipped"]:
         con.print(f"[yellow]{s['skipped']} of {s['rows']} rows skipped[/yellow] (see the warnings)")
     if s["failed"]:

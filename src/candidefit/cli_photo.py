@@ -24,14 +24,15 @@ from __future__ import annotations
 
 import os
 import time
+from collections import Counter
 from pathlib import Path
 from typing import List, Optional, Tuple
 
 import typer
 
-from .cli_common import JsonOpt, ModelOpt
+from .cli_common import JsonOpt, ModelOpt, cli_message, error_line, stderr_line, warning_line
 from .cli_common import print_json as _print_json
-from .errors import CandidefitError, InputError
+from .errors import CandidefitError, FitError, InputError
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 
@@ -59,11 +60,38 @@ def _printable(text) -> str:
 
 
 def _error(message) -> None:
-    typer.echo(f"candidefit: error: {_printable(message)}", err=True)
+    """``candidefit: error: MESSAGE`` as exactly one stderr line (:func:`cli_common.error_line`)."""
+    error_line(_printable(message))
 
 
 def _warning(message) -> None:
-    typer.echo(f"candidefit: warning: {_printable(message)}", err=True)
+    """``candidefit: warning: MESSAGE`` as exactly one stderr line (:func:`cli_common.warning_line`)."""
+    warning_line(_printable(message))
+
+
+def _count_warnings(counts: Counter, face) -> None:
+    """Count a tracked frame's warning codes in ``counts`` (key ``''``: frames with any)."""
+    codes = set(face.result.warning_codes) if face is not None else set()
+    if codes:
+        counts.update(codes | {""})
+
+
+def _check_faces(source, faces) -> None:
+    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``, one line
+    each) and refuse the input if a face's result is not finite (NaN or inf somewhere).
+
+    Raises
+    ------
+    FitError
+        A face whose :attr:`FitResult.finite` is False (nothing of this input is written).
+    """
+    for k, face in enumerate(faces):
+        for w in face.result.warnings:
+            _warning(f"{source}: face {k}: {w}")
+    bad = [k for k, face in enumerate(faces) if not face.result.finite]
+    if bad:
+        raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
+                       "nothing written for this input")
 
 
 def _echo(message) -> None:
@@ -75,15 +103,16 @@ def _input_error(source, exc: Exception) -> str:
 
     An error that names the input already is kept as it is; one naming another file (an
     output) or none gets the input in front; an unexpected exception (a bug) is shown with
-    its type.
+    its type. Library argument names become flags (:func:`cli_common.cli_message`); line
+    breaks are escaped when the line is printed (:func:`cli_common.error_line`).
     """
     if isinstance(exc, CandidefitError):
-        msg = str(exc)
+        msg = cli_message(exc)
         if getattr(exc, "path", None) != str(source):
             msg = f"{source}: {msg}"
     else:
         msg = f"{source}: internal error ({type(exc).__name__}): {exc}"
-    return " ".join(msg.split())
+    return msg
 
 
 def _interruptible(tail: str = "the input in progress was not written"):
@@ -106,8 +135,8 @@ def _interruptible(tail: str = "the input in progress was not written"):
                     signum = getattr(exc, "signum", int(signal.SIGINT))
                     if signum == signal.SIGINT:  # candidefit.cli.main prints its one line for 130
                         raise typer.Exit(130) from None
-                    typer.echo(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
-                               f"written are complete, {tail}", err=True)
+                    stderr_line(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
+                                f"written are complete, {tail}")
                     raise typer.Exit(128 + signum) from None
 
         return run
@@ -241,6 +270,7 @@ def fit(
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
+            _check_faces(source, res.faces)
             entry = write_outputs(res, out_dir, name=name, model=m) if out_dir is not None else res.to_dict()
             n_ok += 1
             if not json_out:
@@ -309,18 +339,22 @@ def track(
             if note is not None:
                 _warning(f"{video}: {note}")
                 entry["notes"] = [note]
+            counts: Counter = Counter()
             res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
                               share_shape=share_shape, warm_start=warm_start, smooth=smooth, write_video=video_out,
                               progress=progress and not json_out, max_frames=max_frames, min_score=min_score,
-                              name=name)
+                              name=name, on_frame=lambda _k, face, c=counts: _count_warnings(c, face))
             entry.update(res.summary())
+            if counts:
+                _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
+                         + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
             for w in res.warnings:
                 _warning(w)
             if not res.complete:
                 written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
-                typer.echo(_printable(f"{video}: interrupted after {res.n_frames} frames; "
-                                      + (f"wrote {', '.join(written)} (complete: false)" if written
-                                         else "nothing written")), err=True)
+                stderr_line(_printable(f"{video}: interrupted after {res.n_frames} frames; "
+                                       + (f"wrote {', '.join(written)} (complete: false)" if written
+                                          else "nothing written")))
                 raise Interrupted(res.interrupted)
             if res.n_found == 0:
                 raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
@@ -396,6 +430,7 @@ def demo(
             res = fit_image(path, detector, model=m, options=options, max_pixels=max_px)  # the default pick
             if not res.faces:
                 raise InputError("no face found", path)
+            _check_faces(path, res.faces)
             entry = write_outputs(res, output, model=m)
             r = res.faces[0].result
             rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,

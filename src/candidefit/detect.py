@@ -205,7 +205,7 @@ def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_D
         Empty if no detection reaches ``min_score``.
     """
     if not math.isfinite(min_score):
-        raise InputError(f"--min-score must be a finite number, got {min_score}")
+        raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
     kept = sorted((d for d in detections if d.confidence >= min_score), key=lambda d: -d.area)
     if not kept:
         return []
@@ -341,7 +341,8 @@ class DlibDetector:
         if upsample is not None:
             levels = (upsample,) if np.isscalar(upsample) else tuple(upsample)
             if not levels or any(not float(u).is_integer() or not 0 <= int(u) <= 4 for u in levels):
-                raise InputError(f"--upsample must be an integer from 0 to 4 (or a list of them), got {upsample!r}")
+                raise InputError(f"upsample must be an integer from 0 to 4 (or a list of them), got {upsample!r}",
+                                 param="upsample")
             upsample = tuple(int(u) for u in levels)
         if not np.isfinite(adjust_threshold):
             raise InputError(f"adjust_threshold must be finite, got {adjust_threshold!r}")

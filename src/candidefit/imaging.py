@@ -18,7 +18,8 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError
-from .io_utils import DEFAULT_MAX_PIXELS, atomic_path, atomic_write_bytes, check_regular_file, opencv_path, read_regular_file
+from .io_utils import DEFAULT_MAX_PIXELS, atomic_path, atomic_write_bytes, opencv_path
+from .safe_io import check_regular_file, read_regular_file
 
 __all__ = [
     "read_image",
@@ -188,7 +189,7 @@ def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) ->
     """
     cv2 = _cv2()
     max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
-    data = read_regular_file(path, max_bytes, "image file")
+    data = read_regular_file(path, max_bytes, "image")
     if not data:
         raise InputError("image file is empty", path=path)
     header = image_header_size(data)
@@ -458,7 +459,7 @@ def iter_video_frames(path: str | Path) -> VideoFrames:
     """
     cv2 = _cv2()
     path = Path(path)
-    check_regular_file(path, "video file")
+    check_regular_file(path, None, "video")
     stack = ExitStack()
     try:
         name = stack.enter_context(opencv_path(path))

@@ -6,7 +6,7 @@
 - :func:`atomic_path` writes one file atomically; :class:`FileSet` writes the files of one
   result and commits them together, its JSON manifest last (the protocol is in
   :class:`FileSet`).
-- :func:`read_regular_file` refuses FIFOs, devices and over-large files before reading.
+- (Reading user-given input files safely is :mod:`candidefit.safe_io`'s job.)
 - :func:`opencv_path` gives OpenCV a path it can take: OpenCV crashes (SIGSEGV) on a ``str``
   holding undecodable bytes (``os.fsdecode`` surrogates), so such paths go through an ASCII
   symbolic link in a temporary folder.
@@ -22,7 +22,6 @@ import os
 import re
 import shutil
 import signal
-import stat
 import tempfile
 import threading
 from contextlib import contextmanager
@@ -39,8 +38,6 @@ __all__ = [
     "atomic_path",
     "temp_path",
     "remove_stale_temp_files",
-    "read_regular_file",
-    "check_regular_file",
     "opencv_path",
     "shown_path",
     "FileSet",
@@ -182,77 +179,6 @@ def remove_stale_temp_files(folder: str | Path) -> list[Path]:
 def shown_path(path: str | Path) -> str:
     """``path`` as printable text: bytes that are not UTF-8 appear as ``\\xff`` escapes."""
     return os.fsencode(path).decode("utf-8", "backslashreplace")
-
-
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
-def check_regular_file(path: str | Path, what: str = "file") -> os.stat_result:
-    """``os.stat`` of ``path``, refusing anything but a regular file (symbolic links followed).
-
-    Raises
-    ------
-    InputError
-        Missing file, a folder, a FIFO, a device or a socket (which would block or never end).
-    """
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise InputError(f"no such {what}", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read {what}: {exc.strerror or exc}", path) from None
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"is {_kind(st.st_mode)}, not a regular {what}", path)
-    return st
-
-
-def read_regular_file(path: str | Path, max_bytes: int | None, what: str = "file") -> bytes:
-    """Read a regular file whole, refusing FIFOs and devices before opening and big files before reading.
-
-    Parameters
-    ----------
-    path : str or Path
-    max_bytes : int or None
-        Largest accepted size (None: no limit).
-    what : str
-        What the file is, for the messages (``'image file'``).
-
-    Returns
-    -------
-    bytes
-
-    Raises
-    ------
-    InputError
-        Missing, not a regular file, larger than ``max_bytes``, or unreadable.
-    """
-    check_regular_file(path, what)
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # never blocks on a FIFO
-    except OSError as exc:
-        raise InputError(f"cannot read {what}: {exc.strerror or exc}", path) from None
-    try:
-        st = os.fstat(fd)  # the file opened, in case it was replaced since the check
-        if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"is {_kind(st.st_mode)}, not a regular {what}", path)
-        if max_bytes is not None and st.st_size > max_bytes:
-            raise InputError(f"{what} is {st.st_size / 1e6:.0f} MB, above the limit of "
-                             f"{max_bytes / 1e6:.0f} MB", path)
-        with os.fdopen(os.dup(fd), "rb") as f:
-            data = f.read() if max_bytes is None else f.read(max_bytes + 1)
-    except OSError as exc:
-        raise InputError(f"cannot read {what}: {exc.strerror or exc}", path) from None
-    finally:
-        os.close(fd)
-    if max_bytes is not None and len(data) > max_bytes:  # grew while we read
-        raise InputError(f"{what} is above the limit of {max_bytes / 1e6:.0f} MB", path)
-    return data
 
 
 def _opencv_safe(s: str) -> bool:

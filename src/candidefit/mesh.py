@@ -26,6 +26,7 @@ import numpy as np
 
 from .errors import InputError
 from .io_utils import atomic_path
+from .safe_io import check_regular_file
 
 __all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
 
@@ -207,9 +208,7 @@ def read_mesh(path: str | Path):
     """
     import trimesh
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("mesh file not found" if not path.exists() else "not a regular file", path)
+    path = check_regular_file(path, None, "mesh")
     ft = path.suffix.lower().lstrip(".")
     kwargs = {"maintain_order": True} if ft == "obj" else {}
     try:

@@ -261,11 +261,11 @@ def fit_image(
         size = (int(img.shape[1]), int(img.shape[0]))
     else:
         if image_size is None or landmarks is None:
-            raise InputError("without an image, give landmarks and the image size (--image-size W H)")
+            raise InputError("without an image, give landmarks and image_size (width, height)", param="image_size")
         img, source = None, None
         size = (int(image_size[0]), int(image_size[1]))
         if size[0] <= 0 or size[1] <= 0:
-            raise InputError(f"--image-size must be positive, got {size[0]} x {size[1]}")
+            raise InputError(f"image_size must be positive, got {size[0]} x {size[1]}", param="image_size")
     timing["read"] = time.perf_counter() - t0
 
     found: list[tuple[np.ndarray, str, tuple, float | None, str, dict]] = []
@@ -547,7 +547,7 @@ class ExponentialSmoother:
 
     def __init__(self, alpha: float):
         if not (0.0 < alpha <= 1.0):
-            raise InputError(f"--smooth must be in (0, 1], got {alpha}")
+            raise InputError(f"smooth must be in (0, 1], got {alpha}", param="smooth")
         self.alpha = float(alpha)
         self.state: np.ndarray | None = None
 
@@ -1000,7 +1000,7 @@ def track_video(
     model = model if model is not None else load_model()
     opts = _fit_options(options, fit_kwargs)
     if settle_frames < 1:
-        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
+        raise InputError(f"settle_frames must be at least 1, got {settle_frames}", param="settle_frames")
     smoother = ExponentialSmoother(smooth) if smooth is not None else None
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:

@@ -22,6 +22,9 @@ input                     limit                  constant
 ========================  =====================  =======================================
 landmark/scheme/MUCT CSV  16 MiB                 :data:`LANDMARK_MAX_BYTES`
 ``.wfm`` model files      16 MiB                 :data:`MODEL_MAX_BYTES`
+images                    8 bytes per pixel of   :func:`candidefit.imaging.read_image`
+                          ``--max-pixels``
+videos                    none (a path check)    :func:`candidefit.imaging.iter_video_frames`
 ========================  =====================  =======================================
 
 (The shipped CANDIDE-3 model is 46 kB; a 68-point ``.pts`` file is about 1 kB.)
@@ -74,7 +77,7 @@ def _size_text(n: int) -> str:
 def _check_stat(st: os.stat_result, path: Path, max_bytes: int, what: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"is {file_kind(st.st_mode)}, not a {what} file", path)
-    if st.st_size > max_bytes:
+    if max_bytes is not None and st.st_size > max_bytes:
         raise InputError(f"{what} file too large: {_size_text(st.st_size)} (the limit is "
                          f"{_size_text(max_bytes)})", path)
 
@@ -85,7 +88,7 @@ def _os_error(exc: OSError, path: Path, what: str) -> InputError:
     return InputError(f"cannot read {what} file: {exc.strerror or exc}", path)
 
 
-def check_regular_file(path: str | Path, max_bytes: int, what: str) -> Path:
+def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Path:
     """Refuse ``path`` unless it names an existing regular file of at most ``max_bytes``.
 
     For readers that pass the path on to another library; between this check and that
@@ -95,10 +98,10 @@ def check_regular_file(path: str | Path, max_bytes: int, what: str) -> Path:
     Parameters
     ----------
     path : str or Path
-    max_bytes : int
-        Size limit in bytes.
+    max_bytes : int or None
+        Size limit in bytes (None: no limit).
     what : str
-        What the file should be, for the message (``'landmark'``, ``'model'``, ``'image'``).
+        What the file should be, for the message (``'landmark'``, ``'model'``, ``'video'``).
 
     Returns
     -------
@@ -122,7 +125,7 @@ def check_regular_file(path: str | Path, max_bytes: int, what: str) -> Path:
     return path
 
 
-def read_regular_file(path: str | Path, max_bytes: int, what: str) -> bytes:
+def read_regular_file(path: str | Path, max_bytes: int | None, what: str) -> bytes:
     """The bytes of a regular file of at most ``max_bytes`` bytes, never blocking.
 
     ``os.stat`` first (a directory, FIFO, socket or device is refused before it is opened),
@@ -132,8 +135,8 @@ def read_regular_file(path: str | Path, max_bytes: int, what: str) -> bytes:
     Parameters
     ----------
     path : str or Path
-    max_bytes : int
-        Size limit in bytes (e.g. :data:`LANDMARK_MAX_BYTES`).
+    max_bytes : int or None
+        Size limit in bytes (e.g. :data:`LANDMARK_MAX_BYTES`; None: no limit).
     what : str
         What the file should be, for the message (``'landmark'``, ``'model'``).
 
@@ -157,8 +160,8 @@ def read_regular_file(path: str | Path, max_bytes: int, what: str) -> bytes:
     try:
         _check_stat(os.fstat(fd), path, max_bytes, what)
         chunks, total = [], 0
-        while total <= max_bytes:
-            chunk = os.read(fd, min(_CHUNK, max_bytes + 1 - total))
+        while max_bytes is None or total <= max_bytes:
+            chunk = os.read(fd, _CHUNK if max_bytes is None else min(_CHUNK, max_bytes + 1 - total))
             if not chunk:
                 break
             chunks.append(chunk)
@@ -167,7 +170,7 @@ def read_regular_file(path: str | Path, max_bytes: int, what: str) -> bytes:
         raise _os_error(exc, path, what) from None
     finally:
         os.close(fd)
-    if total > max_bytes:
+    if max_bytes is not None and total > max_bytes:
         raise InputError(f"{what} file too large: it grew past the limit of {_size_text(max_bytes)} "
                          "while being read", path)
     return b"".join(chunks)

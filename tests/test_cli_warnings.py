@@ -1,0 +1,162 @@
+"""The photo commands on the terminal (``candidefit.cli.main`` in-process): each face's
+sanity-check warnings are one ``candidefit: warning: PATH: face K: ...`` line, a face whose
+result is not finite fails its input, every error is one line with the flags' names."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import candidefit.pipeline
+from candidefit.cli import main
+from candidefit.cli_common import FLAG_NAMES, cli_message
+from candidefit.errors import InputError
+from candidefit.pipeline import ExponentialSmoother, fit_image
+from candidefit.result import FitResult
+
+
+@pytest.fixture
+def einstein_pts(shared_dir):
+    return shared_dir / "images" / "einstein.pts"
+
+
+def _lines(err: str, kind: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith(f"candidefit: {kind}: ")]
+
+
+def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
+    """Make the faces of the ``bad_calls``-th calls (1-based) of ``fit_image`` not finite."""
+    real_fit, real_finite = candidefit.pipeline.fit_image, FitResult.__dict__["finite"]
+    bad_ids: set[int] = set()
+    calls = []
+
+    def fit(*args, **kwargs):
+        res = real_fit(*args, **kwargs)
+        calls.append(1)
+        if len(calls) in bad_calls:
+            bad_ids.update(id(face.result) for face in res.faces)
+        return res
+
+    monkeypatch.setattr(candidefit.pipeline, "fit_image", fit)
+    monkeypatch.setattr(FitResult, "finite", property(lambda self: id(self) not in bad_ids and real_finite.__get__(self, FitResult)))
+
+
+def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, capsys):
+    assert main(["fit", "--landmarks", str(einstein_pts), "--image-size", "10", "10", "--method", "A6-WP"]) == 0
+    err = capsys.readouterr().err
+    warnings = _lines(err, "warning")
+    assert len(warnings) == len(err.splitlines())  # nothing else on stderr
+    prefix = f"candidefit: warning: {einstein_pts}: face 0: "
+    assert all(w.startswith(prefix) for w in warnings)
+    assert (prefix + "landmarks_outside_image: 50 of 50 feature points lie more than 1 px outside "
+            "the 10 x 10 image") in warnings
+    # exactly the result's warnings, in order
+    res = fit_image(None, landmarks=einstein_pts, image_size=(10, 10), method="A6-WP")
+    assert warnings == [prefix + w for w in res.faces[0].result.warnings]
+
+
+def test_fit_without_warnings_prints_none(shared_dir, capsys):
+    pts = shared_dir / "images" / "einstein.pts"
+    assert main(["fit", "--landmarks", str(pts), "--image", str(shared_dir / "images" / "einstein.jpg"),
+                 "--method", "A6-WP"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_a_non_finite_face_fails_its_only_input_with_status_2(einstein_pts, tmp_path, monkeypatch, capsys):
+    _not_finite_on_call(monkeypatch, {1})
+    out = tmp_path / "out"
+    assert main(["fit", "--landmarks", str(einstein_pts), "--image-size", "800", "800", "--method", "A6-WP",
+                 "-o", str(out)]) == 2
+    errors = _lines(capsys.readouterr().err, "error")
+    assert errors == [f"candidefit: error: {einstein_pts}: face 0: the fit is not finite (NaN or inf); "
+                      "nothing written for this input"]
+    assert not out.exists() or list(out.iterdir()) == []  # nothing written
+
+
+def test_a_non_finite_face_in_a_batch_is_status_1(shared_dir, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    _not_finite_on_call(monkeypatch, {2})
+    photos = [shared_dir / "images" / n for n in ("einstein.jpg", "obama.jpg")]
+    assert main(["fit", *map(str, photos), "--method", "A6-WP", "-o", str(tmp_path)]) == 1
+    errors = _lines(capsys.readouterr().err, "error")
+    assert len(errors) == 1 and errors[0].startswith(f"candidefit: error: {photos[1]}: face 0: the fit is not finite")
+    assert (tmp_path / "einstein.json").is_file() and not (tmp_path / "obama.json").exists()
+
+
+def test_a_file_name_with_a_line_break_is_one_error_line(tmp_path, capsys):
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    bad = tmp_path / "two\nlines.png"
+    assert main(["fit", str(bad), "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"candidefit: error: {tmp_path}/two\\nlines.png: image file not found\n"
+
+
+# --------------------------------------------------------------------------- Python names, CLI flags
+
+
+@pytest.mark.parametrize("call, param, message", [
+    (lambda p: fit_image(None, landmarks=p, image_size=(0, 10)), "image_size",
+     "image_size must be positive, got 0 x 10"),
+    (lambda p: fit_image(None, landmarks=p), "image_size",
+     "without an image, give landmarks and image_size (width, height)"),
+    (lambda p: ExponentialSmoother(1.5), "smooth", "smooth must be in (0, 1], got 1.5"),
+])
+def test_library_messages_speak_python(einstein_pts, call, param, message):
+    with pytest.raises(InputError) as exc:
+        call(einstein_pts)
+    assert exc.value.param == param and exc.value.message == message
+    flag = FLAG_NAMES[param]
+    assert cli_message(exc.value).endswith(message.replace(param, flag, 1))
+
+
+def test_settle_frames_message_and_flag(tmp_path):
+    with pytest.raises(InputError) as exc:
+        candidefit.pipeline.track_video(tmp_path / "v.avi", None, tmp_path, settle_frames=0)
+    assert exc.value.param == "settle_frames" and exc.value.message == "settle_frames must be at least 1, got 0"
+    assert cli_message(exc.value) == "--settle-frames must be at least 1, got 0"
+
+
+def test_detector_messages_speak_python():
+    from candidefit.detect import select_faces
+
+    with pytest.raises(InputError) as exc:
+        select_faces([], min_score=math.inf)
+    assert exc.value.param == "min_score" and cli_message(exc.value) == "--min-score must be a finite number, got inf"
+    pytest.importorskip("dlib")
+    from candidefit.detect import DlibDetector
+
+    with pytest.raises(InputError) as exc:
+        DlibDetector(upsample=7)
+    assert exc.value.message.startswith("upsample must be an integer from 0 to 4") and exc.value.param == "upsample"
+    assert cli_message(exc.value).startswith("--upsample must be an integer from 0 to 4")
+
+
+def test_cli_prints_the_flags(einstein_pts, tmp_path, capsys):
+    assert main(["fit", "--landmarks", str(einstein_pts), "--image-size", "0", "10"]) == 2
+    assert capsys.readouterr().err == f"candidefit: error: {einstein_pts}: --image-size must be positive, got 0 x 10\n"
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    photo = einstein_pts.with_suffix(".jpg")
+    assert main(["fit", str(photo), "--upsample", "7", "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (f"candidefit: error: {photo}: --upsample must be an integer from 0 to 4 "
+                                       "(or a list of them), got 7\n")
+    assert main(["fit", str(photo), "--min-score", "nan", "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"candidefit: error: {photo}: --min-score must be a finite number, got nan\n"
+
+
+def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from test_pipeline import make_clip
+
+    clip = make_clip(shared_dir, tmp_path / "clip.avi", n=4, blank=1)
+    codes = iter([("no_head_pose",), (), ("no_head_pose", "landmarks_outside_image")])  # faces of frames 0, 2, 3
+    monkeypatch.setattr(FitResult, "warning_codes", property(lambda self: next(codes, ())), raising=True)
+    assert main(["track", str(clip), "-o", str(tmp_path / "out"), "--no-progress", "--no-video",
+                 "--method", "A6-WP", "--no-warm-start"]) == 0
+    warnings = _lines(capsys.readouterr().err, "warning")
+    assert warnings == [f"candidefit: warning: {clip}: sanity-check warnings on 2 of 4 frames "
+                        "(landmarks_outside_image 1, no_head_pose 2)"]
