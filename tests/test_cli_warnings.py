@@ -160,3 +160,28 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
     warnings = _lines(capsys.readouterr().err, "warning")
     assert warnings == [f"candidefit: warning: {clip}: sanity-check warnings on 2 of 4 frames "
                         "(landmarks_outside_image 1, no_head_pose 2)"]
+
+
+def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, tmp_path, monkeypatch, capsys):
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.checks import FitWarning
+    from candidefit.imaging import read_image, write_image
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    img = read_image(shared_dir / "images" / "obama.jpg")[60:520, 240:760]
+    write_image(folder / "obama.png", cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+    (folder / "obama.jpg").symlink_to(folder / "obama.png")  # OpenCV reads by content
+    shown = (FitWarning("face_turned_away", "yaw 95 deg"), FitWarning("not_converged", "200 iterations"))
+    monkeypatch.setattr(FitResult, "warnings", property(lambda self: shown))
+    args = ["demo", "-o", str(tmp_path / "demo"), "--images", str(folder), "--method", "A6-WP"]
+    assert main(args) == 0
+    photo = folder / "obama.jpg"
+    err = capsys.readouterr().err
+    assert err.splitlines() == [f"candidefit: warning: {photo}: face 0: {w}" for w in shown]
+    _not_finite_on_call(monkeypatch, {1})
+    assert main(args) == 2  # its only photo failed
+    errors = _lines(capsys.readouterr().err, "error")
+    assert errors == [f"candidefit: error: {photo}: face 0: the fit is not finite (NaN or inf); "
+                      "nothing written for this input"]

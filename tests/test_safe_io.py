@@ -177,3 +177,20 @@ def test_long_tokens_are_cut_in_messages(tmp_path):
     with pytest.raises(InputError, match="is not a number") as ei:
         read_landmarks(p)
     assert len(str(ei.value)) < 200 and ei.value.line == 2
+
+
+def test_no_limit_and_the_other_readers_share_the_checks(tmp_path):
+    """``max_bytes=None`` reads everything; the mesh reader refuses a FIFO without blocking and
+    says ``not found`` in the one wording of :mod:`candidefit.safe_io`."""
+    p = tmp_path / "big.bin"
+    p.write_bytes(b"y" * (3 << 20))
+    assert read_regular_file(p, None, "image") == b"y" * (3 << 20)
+    assert check_regular_file(p, None, "video") == p
+    pytest.importorskip("trimesh")
+    from candidefit.mesh import read_mesh
+
+    with pytest.raises(InputError, match="^.*none.obj: mesh file not found$"):
+        read_mesh(tmp_path / "none.obj")
+    os.mkfifo(tmp_path / "pipe.obj")
+    exc = returns_within(5, read_mesh, tmp_path / "pipe.obj")
+    assert isinstance(exc, InputError) and exc.message == "is a FIFO (named pipe), not a mesh file"
