@@ -57,6 +57,7 @@ def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, caps
 
 
 def test_fit_without_warnings_prints_none(shared_dir, capsys):
+    pytest.importorskip("cv2")
     pts = shared_dir / "images" / "einstein.pts"
     assert main(["fit", "--landmarks", str(pts), "--image", str(shared_dir / "images" / "einstein.jpg"),
                  "--method", "A6-WP"]) == 0
