@@ -186,3 +186,19 @@ def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, t
     errors = _lines(capsys.readouterr().err, "error")
     assert errors == [f"candidefit: error: {photo}: face 0: the fit is not finite (NaN or inf); "
                       "nothing written for this input"]
+
+
+def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
+    """A face without head pose prints no yaw/pitch/roll (issue 8: say why, don't print nan)."""
+    import dataclasses
+
+    from candidefit.cli_photo import _face_line
+
+    fit = fit_image(None, landmarks=shared_dir / "images" / "image_0010.pts", image_size=(1280, 1024))
+    face = fit.faces[0]
+    line = _face_line(0, face)
+    assert "yaw/pitch/roll" in line and "nan" not in line
+    deep = dataclasses.replace(face.result, model_points=face.result.model_points * [1.0, 1.0, 50.0])
+    assert not deep.has_pose
+    line = _face_line(0, dataclasses.replace(face, result=deep))
+    assert "no head pose" in line and "yaw/pitch/roll" not in line and "nan" not in line

@@ -189,11 +189,16 @@ def pose_of(result) -> dict:
 
 
 def _face_line(k: int, face) -> str:
+    """The text summary of one face; without a head pose it says so instead of printing angles
+    (the reason is the face's ``no_head_pose`` warning line)."""
     r = face.result
-    p = pose_of(r)
-    ypr = "/".join("nan" if p[k_] is None else f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll"))
+    if r.has_pose:
+        p = pose_of(r)
+        pose = "yaw/pitch/roll " + "/".join(f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
+    else:
+        pose = "no head pose (see the no_head_pose warning)"
     score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
-    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}yaw/pitch/roll {ypr} deg  "
+    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}{pose}  "
             f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
 
 
