@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .io_utils import atomic_path
+from .io_utils import atomic_write_bytes
 from .safe_io import check_regular_file
 
 __all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
@@ -162,7 +162,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     triangles : array_like of int, shape (T, 3)
     path : str or Path
         Output file; parent directories are created. Written through a temporary file that is
-        renamed on success (:func:`candidefit.io_utils.atomic_path`).
+        renamed on success (:func:`candidefit.io_utils.atomic_write_bytes`).
     file_type : str, optional
         Overrides the type taken from ``path``'s suffix.
     vertex_colors : array_like, shape (N, 3) or (N, 4), optional
@@ -181,8 +181,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     path = Path(path)
     data = mesh_bytes(vertices, triangles, mesh_file_type(path, file_type), vertex_colors, path)
     try:
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(data)
+        atomic_write_bytes(path, data)
     except OSError as exc:
         raise InputError(f"cannot write mesh: {exc.strerror or exc}", path) from None
     return path
