@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from candidefit.model import CandideModel, load_model
+from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.wfm.lookup import load_model
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DIR = REPO_ROOT.parent / "shared"
@@ -39,7 +40,7 @@ def fast_detector():
     few seconds of loading dlib's models."""
     pytest.importorskip("dlib")
     pytest.importorskip("cv2")
-    import candidefit.detect as detect
+    import candidefit.photo.detect as detect
 
     det = detect.DlibDetector(upsample=0)
     with pytest.MonkeyPatch.context() as mp:

@@ -1,4 +1,4 @@
-"""Run ``candidefit.cli.main`` in a forked child process, for tests that kill it or that must
+"""Run ``candidefit.cli.app.main`` in a forked child process, for tests that kill it or that must
 survive a crash (a SIGSEGV kills only the child).
 
 The child starts from the test process's state (modules imported, and whatever the test
@@ -16,7 +16,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-import candidefit.cli  # noqa: F401 - imported once here, not in every child
+import candidefit.cli.app.app  # noqa: F401 - imported once here, not in every child
 
 __all__ = ["Child", "start_cli", "run_cli", "TIMEOUT_EXIT"]
 
@@ -96,12 +96,12 @@ def start_cli(args, logdir: Path, cwd: Path | None = None) -> Child:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             if cwd is not None:
                 os.chdir(cwd)
-            from candidefit.cli import main
+            from candidefit.cli.app.app import main
 
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             code = main(argv)
         except KeyboardInterrupt:  # in the few bytecodes before main() was entered
-            print("candidefit: interrupted (SIGINT) [test harness: before candidefit.cli.main]", file=sys.stderr)
+            print("candidefit: interrupted (SIGINT) [test harness: before candidefit.cli.app.main]", file=sys.stderr)
             code = 130
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 1

@@ -1,4 +1,4 @@
-"""Tests of candidefit.cameras: projections, Jacobians, rotations, DLT, decomposition, estimators."""
+"""Tests of candidefit.geometry: projections, Jacobians, rotations, DLT, decomposition, estimators."""
 
 from __future__ import annotations
 
@@ -10,28 +10,32 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from candidefit.cameras import (
-    R_FRONTAL,
+from candidefit.errors import InputError
+from candidefit.geometry.cameras import (
     Camera,
     PinholeCamera,
     ProjectiveCamera,
     WeakPerspectiveCamera,
-    axis_angle_from_euler,
-    axis_angle_from_matrix,
     camera_from_dict,
     decompose_projective,
+    projective_to_pinhole,
+    reprojection_rmse,
+)
+from candidefit.geometry.estimation import (
     estimate_pinhole,
     estimate_projective_dlt,
     estimate_weak_perspective,
+)
+from candidefit.geometry.rotations import (
+    R_FRONTAL,
+    axis_angle_from_euler,
+    axis_angle_from_matrix,
     euler_from_axis_angle,
     euler_from_rotation,
-    projective_to_pinhole,
-    reprojection_rmse,
     rotation_from_euler,
     rotation_matrix,
     rotation_matrix_jacobian,
 )
-from candidefit.errors import InputError
 
 RNG = np.random.default_rng(20150518)
 FRONTAL_RVEC = np.array([math.pi, 0.0, 0.0])
@@ -492,7 +496,7 @@ def test_estimate_pinhole_with_focal_length():
 
 
 def test_estimate_pinhole_candide_model():
-    from candidefit.model import load_model
+    from candidefit.model.wfm.lookup import load_model
 
     try:
         model = load_model()

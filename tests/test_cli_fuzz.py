@@ -1,5 +1,5 @@
 """Property test of the option parser: random command lines, built from the real commands and
-option names and hostile values, run in-process through ``candidefit.cli.main``. The exit
+option names and hostile values, run in-process through ``candidefit.cli.app.main``. The exit
 status is 0, 1 or 2, no exception escapes, stderr holds only ``candidefit: ...`` lines (no
 traceback), and a status of 2 comes with an error line.
 
@@ -15,8 +15,8 @@ import typer
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import candidefit.model
-from candidefit.cli import app, main
+import candidefit.model.wfm.lookup
+from candidefit.cli.app.app import app, main
 from candidefit.errors import InputError
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
@@ -61,7 +61,7 @@ def cheap_models(model, monkeypatch, tmp_path):
             return model
         raise InputError("fit commands are not run by this test")
 
-    monkeypatch.setattr(candidefit.model, "load_model", load_model)
+    monkeypatch.setattr(candidefit.model.wfm.lookup, "load_model", load_model)
     monkeypatch.chdir(tmp_path)  # output folders land in the temporary folder
     return state
 

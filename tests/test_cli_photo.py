@@ -1,4 +1,4 @@
-"""Tests of the fit / track / demo command functions (registered by candidefit.cli)."""
+"""Tests of the fit / track / demo command functions (registered by candidefit.cli.app)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("dlib")
 
-from candidefit.cli_photo import demo, find_demo_images, fit, track  # noqa: E402
-from candidefit.cli_common import cli_message  # noqa: E402
+from candidefit.cli.app.common import cli_message  # noqa: E402
+from candidefit.cli.app.photo import demo, find_demo_images, fit, track  # noqa: E402
 from candidefit.errors import InputError  # noqa: E402
-from candidefit.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402
-from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
+from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
+from candidefit.photo.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402
 
 app = typer.Typer(pretty_exceptions_enable=False)
 app.command()(fit)
@@ -26,7 +26,7 @@ app.command()(demo)
 
 
 class Run:
-    """Outcome of a command as ``candidefit.cli.main`` reports it: InputError -> one line, status 2."""
+    """Outcome of a command as ``candidefit.cli.app.main`` reports it: InputError -> one line, status 2."""
 
     def __init__(self, args):
         res = CliRunner().invoke(app, [str(a) for a in args])

@@ -1,4 +1,4 @@
-"""The photo commands on the terminal (``candidefit.cli.main`` in-process): each face's
+"""The photo commands on the terminal (``candidefit.cli.app.main`` in-process): each face's
 sanity-check warnings are one ``candidefit: warning: PATH: face K: ...`` line, a face whose
 result is not finite fails its input, every error is one line with the flags' names."""
 
@@ -8,12 +8,12 @@ import math
 
 import pytest
 
-import candidefit.pipeline
-from candidefit.cli import main
-from candidefit.cli_common import FLAG_NAMES, cli_message
+import candidefit.photo.pipeline
+from candidefit.cli.app.app import main
+from candidefit.cli.app.common import FLAG_NAMES, cli_message
 from candidefit.errors import InputError
-from candidefit.pipeline import ExponentialSmoother, fit_image
-from candidefit.result import FitResult
+from candidefit.fit.result import FitResult
+from candidefit.photo.pipeline import ExponentialSmoother, fit_image
 
 
 @pytest.fixture
@@ -27,7 +27,7 @@ def _lines(err: str, kind: str) -> list[str]:
 
 def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
     """Make the faces of the ``bad_calls``-th calls (1-based) of ``fit_image`` not finite."""
-    real_fit, real_finite = candidefit.pipeline.fit_image, FitResult.__dict__["finite"]
+    real_fit, real_finite = candidefit.photo.pipeline.fit_image, FitResult.__dict__["finite"]
     bad_ids: set[int] = set()
     calls = []
 
@@ -38,7 +38,7 @@ def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
             bad_ids.update(id(face.result) for face in res.faces)
         return res
 
-    monkeypatch.setattr(candidefit.pipeline, "fit_image", fit)
+    monkeypatch.setattr(candidefit.photo.pipeline, "fit_image", fit)
     monkeypatch.setattr(FitResult, "finite", property(lambda self: id(self) not in bad_ids and real_finite.__get__(self, FitResult)))
 
 
@@ -115,19 +115,19 @@ def test_library_messages_speak_python(einstein_pts, call, param, message):
 
 def test_settle_frames_message_and_flag(tmp_path):
     with pytest.raises(InputError) as exc:
-        candidefit.pipeline.track_video(tmp_path / "v.avi", None, tmp_path, settle_frames=0)
+        candidefit.photo.pipeline.track_video(tmp_path / "v.avi", None, tmp_path, settle_frames=0)
     assert exc.value.param == "settle_frames" and exc.value.message == "settle_frames must be at least 1, got 0"
     assert cli_message(exc.value) == "--settle-frames must be at least 1, got 0"
 
 
 def test_detector_messages_speak_python():
-    from candidefit.detect import select_faces
+    from candidefit.photo.detect import select_faces
 
     with pytest.raises(InputError) as exc:
         select_faces([], min_score=math.inf)
     assert exc.value.param == "min_score" and cli_message(exc.value) == "--min-score must be a finite number, got inf"
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
+    from candidefit.photo.detect import DlibDetector
 
     with pytest.raises(InputError) as exc:
         DlibDetector(upsample=7)
@@ -166,8 +166,8 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
 def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, tmp_path, monkeypatch, capsys):
     cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.checks import FitWarning
-    from candidefit.imaging import read_image, write_image
+    from candidefit.fit.checks import FitWarning
+    from candidefit.photo.imaging import read_image, write_image
 
     folder = tmp_path / "imgs"
     folder.mkdir()
@@ -192,7 +192,7 @@ def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
     """A face without head pose prints no yaw/pitch/roll (issue 8: say why, don't print nan)."""
     import dataclasses
 
-    from candidefit.cli_photo import _face_line
+    from candidefit.cli.app.photo import _face_line
 
     fit = fit_image(None, landmarks=shared_dir / "images" / "image_0010.pts", image_size=(1280, 1024))
     face = fit.faces[0]

@@ -1,4 +1,4 @@
-"""Tests of candidefit.consistency: the model's left/right structure, the ICC, the rig and mirror
+"""Tests of candidefit.evaluation.consistency: the model's left/right structure, the ICC, the rig and mirror
 measures, and the fast head pose."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from candidefit.consistency import (
+from candidefit.evaluation.protocol.consistency import (
     FitParams,
     _swap_sides,
     head_pose,
@@ -161,9 +161,9 @@ def test_head_pose_matches_pose_dict(model):
     pytest.importorskip("cv2")
     if not MUCT.is_file():
         pytest.skip(f"MUCT landmarks {MUCT} not found")
-    from candidefit.fitting import fit_landmarks
-    from candidefit.landmarks import muct68
-    from candidefit.muct import read_muct, select_faces
+    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.fit.schemes import muct68
+    from candidefit.io.muct import read_muct, select_faces
 
     faces = select_faces(read_muct(MUCT).faces, "all", 6)  # cameras a-c, with mirrors
     s = muct68()

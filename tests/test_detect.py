@@ -1,4 +1,4 @@
-"""Tests of candidefit.detect on the real photos in ../shared/images (dlib backend)."""
+"""Tests of candidefit.photo.detect on the real photos in ../shared/images (dlib backend)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ import pytest
 pytest.importorskip("dlib")
 cv2 = pytest.importorskip("cv2")
 
-from candidefit import detect  # noqa: E402
-from candidefit.detect import (  # noqa: E402
+from candidefit.errors import InputError  # noqa: E402
+from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
+from candidefit.photo import detect  # noqa: E402
+from candidefit.photo.detect import (
     Detection,
     DlibDetector,
     LandmarkDetector,
@@ -20,8 +22,6 @@ from candidefit.detect import (  # noqa: E402
     largest_detection,
     select_by_overlap,
 )
-from candidefit.errors import InputError  # noqa: E402
-from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
 
 
 def read_pts(path: Path) -> np.ndarray:

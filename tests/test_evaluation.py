@@ -1,4 +1,4 @@
-"""Tests of the evaluation (candidefit.evaluation, report, cli_evaluate); tiny runs only."""
+"""Tests of the evaluation (candidefit.evaluation.protocol, report, cli_evaluate); tiny runs only."""
 
 from __future__ import annotations
 
@@ -12,12 +12,22 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from candidefit.cli_evaluate import evaluate
+from candidefit.cli.app.evaluate import evaluate
 from candidefit.errors import FitError, InputError
-from candidefit.evaluation import (VARIANTS, EvaluationConfig, FitConfig, RealFace, estimable_counts,
-                                   evaluate_face, fit_configs, run_evaluation, similarity_align, summarise)
-from candidefit.landmarks import get_scheme
-from candidefit.report import write_report
+from candidefit.evaluation.protocol.protocol import (
+    VARIANTS,
+    EvaluationConfig,
+    FitConfig,
+    RealFace,
+    estimable_counts,
+    evaluate_face,
+    fit_configs,
+    run_evaluation,
+    summarise,
+)
+from candidefit.evaluation.protocol.report import write_report
+from candidefit.fit.schemes import get_scheme
+from candidefit.geometry.alignment import similarity_align
 
 JSON_VARIANT_KEYS = {"mse_px2", "e_flip_mean", "e_flip_max", "e_flip_trial_fraction", "e_flipw_mean",
                      "estimated_animation_units", "estimated_shape_units", "time_ms_median", "vertex_mse",
@@ -57,9 +67,9 @@ def test_noise_free_faces_fit_nearly_exactly_by_dlt_s(model):
     iterations on these faces, against a noise floor of 2 px² at 1 px noise."""
     from functools import partial
 
-    from candidefit.fitting import fit_landmarks
-    from candidefit.landmarks import get_scheme
-    from candidefit.synthetic import SyntheticConfig, generate_faces
+    from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.fit.schemes import get_scheme
 
     scheme = get_scheme("ibug68", model)
     # jaw points at their vertices, fitted with the fixed contour (the paper's protocol)
@@ -140,7 +150,7 @@ def test_jaw_option_chooses_the_synthetic_protocol(capsys):
     (["--jaw", "chin"], "jaw"),
 ])
 def test_bad_options_refused_with_one_line(args, option, capsys):
-    from candidefit.cli import main
+    from candidefit.cli.app.app import main
 
     assert main(["evaluate", *args]) == 2
     err = capsys.readouterr().err
@@ -165,7 +175,7 @@ def test_bad_options_refused_with_one_line(args, option, capsys):
 def test_library_errors_name_the_argument_and_the_cli_the_flag(kw, param, flag):
     """EvaluationConfig speaks Python (the argument's name, no command-line flag); the command
     line's message (cli_message) names the flag instead."""
-    from candidefit.cli_common import cli_message
+    from candidefit.cli.app.common import cli_message
 
     with pytest.raises(InputError) as exc:
         EvaluationConfig(**kw).validated()
@@ -192,10 +202,10 @@ def test_failing_fits_are_counted_not_dropped(model):
         calls.append(kw["method"])
         if kw["method"] == "DLT-S-lambda":
             raise FitError("degenerate")
-        from candidefit.fitting import fit_landmarks
+        from candidefit.fit.fitting import fit_landmarks
         return fit_landmarks(landmarks, scheme, model, **kw)
 
-    from candidefit.synthetic import generate_faces
+    from candidefit.evaluation.protocol.synthetic import generate_faces
 
     faces = generate_faces(model, scheme, 2, seed=0)
     configs = [FitConfig.make(v, 10.0, 0.3, 1.0) for v in ("A6-WP", "DLT-S-lambda")]
@@ -224,7 +234,7 @@ def detector():
     """One dlib detector for the whole file (its models load once)."""
     pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
+    from candidefit.photo.detect import DlibDetector
 
     return DlibDetector()
 
@@ -294,7 +304,7 @@ def _folder_with_bad_images(shared_dir, tmp_path):
 
 
 def test_unreadable_images_are_skipped_with_one_line_each(model, shared_dir, tmp_path, detector):
-    from candidefit.evaluation import real_faces
+    from candidefit.evaluation.protocol.protocol import real_faces
 
     folder = _folder_with_bad_images(shared_dir, tmp_path)
     warned = []
@@ -327,8 +337,8 @@ def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
 
 
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
-    import candidefit.detect as detect
-    from candidefit.evaluation import real_faces
+    import candidefit.photo.detect as detect
+    from candidefit.evaluation.protocol.protocol import real_faces
 
     def unavailable(*a, **k):
         raise InputError(f"landmark detection needs dlib (No module named 'dlib'): {detect.INSTALL_HINT}")
@@ -341,13 +351,13 @@ def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkey
 
 
 def test_folder_without_any_face_is_refused(model, tmp_path):
-    from candidefit.evaluation import real_faces
+    from candidefit.evaluation.protocol.protocol import real_faces
 
     (tmp_path / "broken.jpg").write_bytes(b"garbage")
     with pytest.raises(InputError) as exc:
         real_faces(tmp_path, get_scheme("ibug68", model), None, warn=lambda m: None)
     assert exc.value.param == "images" and "--" not in str(exc.value) and "\n" not in str(exc.value)
-    from candidefit.cli_common import cli_message
+    from candidefit.cli.app.common import cli_message
 
     assert cli_message(exc.value).endswith(": --images: no image with a .pts annotation beside it and no detected face")
 
@@ -377,7 +387,7 @@ def test_sigint_is_held_back_while_workers_are_forked():
     it is delivered when the block ends."""
     import signal
 
-    from candidefit.workers import _sigint_deferred
+    from candidefit.util.workers import _sigint_deferred
 
     reached_end = False
     before = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
@@ -404,7 +414,7 @@ def test_a_dead_worker_is_one_error_not_a_traceback(model, monkeypatch):
     import multiprocessing
     import time
 
-    import candidefit.evaluation as ev
+    import candidefit.evaluation.protocol.protocol as ev
     from candidefit.errors import CandidefitError
 
     if multiprocessing.get_start_method() != "fork":

@@ -1,4 +1,4 @@
-"""Face selection by evidence: the detector's score and the box size (candidefit.detect.select_faces,
+"""Face selection by evidence: the detector's score and the box size (candidefit.photo.detect.select_faces,
 ``--min-score``), on synthetic detections, the shared photos and a composed decoy."""
 
 from __future__ import annotations
@@ -8,7 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from candidefit.detect import (
+from candidefit.errors import InputError
+from candidefit.io.landmarks import read_landmarks
+from candidefit.photo.detect import (
     MIN_SCORE_DEFAULT,
     SCORE_MARGIN,
     Detection,
@@ -17,9 +19,7 @@ from candidefit.detect import (
     largest_detection,
     select_faces,
 )
-from candidefit.errors import InputError
-from candidefit.landmarks import read_landmarks
-from candidefit.pipeline import fit_image
+from candidefit.photo.pipeline import fit_image
 
 
 def _det(x0: float, size: float, score: float) -> Detection:
@@ -64,7 +64,7 @@ REAL_FACES = {"einstein.jpg": 2, "image_0010.png": 1, "obama.jpg": 1, "biden.jpg
 def detector():
     pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
+    from candidefit.photo.detect import DlibDetector
 
     return DlibDetector()
 
@@ -130,7 +130,7 @@ def test_cli_fit_prints_and_stores_the_detector_score(shared_dir, tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli_photo import fit
+    from candidefit.cli.app.photo import fit
 
     app = typer.Typer(pretty_exceptions_enable=False)
     app.command()(fit)

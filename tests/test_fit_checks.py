@@ -14,14 +14,16 @@ import warnings
 import numpy as np
 import pytest
 
-from candidefit import cameras as cams
-from candidefit import fitting
-from candidefit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
+from candidefit import geometry as cams
 from candidefit.errors import FitError, InputError
-from candidefit.fitting import METHODS, fit_landmarks
-from candidefit.landmarks import get_scheme, read_landmarks
-from candidefit.result import FitResult
-from candidefit.synthetic import SyntheticConfig, generate_faces
+from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+from candidefit.fit import fitting, options
+from candidefit.fit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import METHODS
+from candidefit.fit.result import FitResult
+from candidefit.fit.schemes import get_scheme
+from candidefit.io.landmarks import read_landmarks
 
 IMAGE_0010 = (1280, 1024)
 EINSTEIN = (817, 1024)
@@ -115,8 +117,8 @@ def test_obama_biden_dlt_s_do_not_crash(model, shared_dir, tmp_path):
     warning, and the face gets no camera-coordinate mesh."""
     pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
-    from candidefit.pipeline import fit_image, write_outputs
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import fit_image, write_outputs
 
     det = DlibDetector()
     poses = {}
@@ -324,12 +326,12 @@ def test_bad_options_name_the_parameter(model, f10, option, value, match):
 
 
 def test_lambda_t_at_its_maximum_still_fits(model, f10):
-    r = fit_landmarks(f10, "ibug68", model, lambda_t=fitting.LAMBDA_T_MAX)
+    r = fit_landmarks(f10, "ibug68", model, lambda_t=options.LAMBDA_T_MAX)
     assert r.finite and r.e_flip == 0 and np.isfinite(r.cost_history).all()
 
 
 def test_input_error_param_maps_to_a_flag():
-    from candidefit.cli_common import cli_message
+    from candidefit.cli.app.common import cli_message
 
     e = InputError("lambda_t must be a number in [0, 1e+06], got -1.0", param="lambda_t")
     assert cli_message(e) == "--lambda must be a number in [0, 1e+06], got -1.0"

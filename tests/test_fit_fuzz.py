@@ -17,12 +17,13 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from candidefit.checks import WARNING_CODES
 from candidefit.errors import FitError, InputError
-from candidefit.fitting import METHODS, fit_landmarks
-from candidefit.landmarks import read_landmarks
-from candidefit.prior import PRIORS
-from candidefit.result import FitResult
+from candidefit.fit.checks import WARNING_CODES
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import METHODS
+from candidefit.fit.prior import PRIORS
+from candidefit.fit.result import FitResult
+from candidefit.io.landmarks import read_landmarks
 
 FUZZ = settings(max_examples=200, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

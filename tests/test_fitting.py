@@ -5,11 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from candidefit import cameras as cams
+from candidefit import geometry as cams
 from candidefit.errors import InputError
-from candidefit.fitting import METHODS, FitOptions, fit_landmarks, prepare
-from candidefit.landmarks import get_scheme
-from candidefit.prior import e_flip
+from candidefit.fit import setup as fit_setup
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import METHODS, FitOptions
+from candidefit.fit.prior import e_flip
+from candidefit.fit.schemes import get_scheme
+from candidefit.fit.setup import prepare
 
 POSE = (25.0, -12.0, 8.0)  # yaw, pitch, roll: clearly non-frontal
 F_PX = 1000.0
@@ -224,7 +227,7 @@ def test_too_few_and_degenerate_points(model, face):
     few = np.full_like(f, np.nan)
     keep = scheme.point_indices[:5]
     few[keep] = f[keep]
-    from candidefit.landmarks import LandmarkScheme
+    from candidefit.fit.schemes import LandmarkScheme
 
     small = LandmarkScheme("five", 68, scheme.point_indices[:5], scheme.vertex_indices[:5])
     with pytest.raises(InputError, match="at least 6"):
@@ -245,8 +248,7 @@ def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(
     InputError naming the model file, not an IndexError; checked once per setup."""
     from unittest import mock
 
-    from candidefit import fitting
-    from candidefit.landmarks import LandmarkScheme
+    from candidefit.fit.schemes import LandmarkScheme
 
     ibug = get_scheme("ibug68", model)
     vi = np.array(ibug.vertex_indices)
@@ -259,7 +261,7 @@ def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(
     assert exc.value.path == str(model.path)
     # a good hand-made scheme fits; the check runs when its setup is made, not at every fit
     good = LandmarkScheme("hand-made-ok", 68, ibug.point_indices, ibug.vertex_indices, ibug.contour)
-    with mock.patch.object(fitting, "check_scheme_vertices", wraps=fitting.check_scheme_vertices) as spy:
+    with mock.patch.object(fit_setup, "check_scheme_vertices", wraps=fit_setup.check_scheme_vertices) as spy:
         results = [fit_landmarks(pts, good, model, method="DLT", contour="fixed") for _ in range(2)]
     assert spy.call_count == 1
     assert results[0].reprojection_rmse_px < 1e-3

@@ -1,4 +1,4 @@
-"""Tests of candidefit.imaging: image/video reading and writing, overlays, mesh edges."""
+"""Tests of candidefit.photo.imaging: image/video reading and writing, overlays, mesh edges."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 cv2 = pytest.importorskip("cv2")
 
 from candidefit.errors import InputError  # noqa: E402
-from candidefit.imaging import (  # noqa: E402
+from candidefit.photo.imaging import (
     VideoOverlayWriter,
     draw_overlay,
     iter_video_frames,
@@ -21,7 +21,6 @@ from candidefit.imaging import (  # noqa: E402
     read_image,
     write_image,
 )
-
 
 # --------------------------------------------------------------------------- read_image
 

@@ -7,7 +7,7 @@ and after SIGINT/SIGTERM no temporary file is left; the next unkilled run leaves
 
 The commands run in forked children of the test process (``forked_cli``) that share one
 prebuilt dlib detector, so each run costs its work only (no interpreter and model start-up):
-what is killed is ``candidefit.cli.main`` with the signal handling of a real run.
+what is killed is ``candidefit.cli.app.main`` with the signal handling of a real run.
 """
 
 from __future__ import annotations
@@ -24,10 +24,9 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("dlib")
 
+from candidefit.photo.imaging import read_image, write_image  # noqa: E402
 from forked_cli import run_cli, start_cli  # noqa: E402
 from test_outputs import _clip, check_set, temp_files  # noqa: E402
-
-from candidefit.imaging import read_image, write_image  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -63,7 +62,7 @@ def clip(shared_dir, tmp_path_factory) -> Path:
 def warm(photos, clip, fast_detector, tmp_path_factory):
     """Run each command once in this process, so that the modules they import lazily (SciPy,
     trimesh, pyarrow, ...) are loaded before the children are forked."""
-    from candidefit.cli import main
+    from candidefit.cli.app.app import main
 
     d = tmp_path_factory.mktemp("warm")
     assert main(["fit", str(photos[0]), "-o", str(d), "--method", "A6-WP"]) == 0
@@ -90,7 +89,7 @@ def _check_interrupted_message(stderr: str, sig: int) -> None:
     lines = stderr.splitlines()
     if sig == signal.SIGINT and not lines:
         return
-    if sig == signal.SIGINT:  # candidefit.cli.main's one line for exit status 130
+    if sig == signal.SIGINT:  # candidefit.cli.app.main's one line for exit status 130
         assert lines[-1] == "candidefit: interrupted" or lines[-1].startswith("candidefit: interrupted (SIGINT)"), stderr
     else:
         assert lines[-1].startswith(f"candidefit: interrupted ({signal.Signals(sig).name})"), stderr
@@ -217,7 +216,7 @@ def test_real_process_sigint_track(clip, tmp_path):
     import sys
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli", "track", str(clip), "-o", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli.app", "track", str(clip), "-o", str(out),
                              "--method", "A6-WP", "--camera", "weak", "--upsample", "0", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
@@ -246,7 +245,7 @@ def test_real_process_sigterm_fit(photos, tmp_path):
     import sys
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli", "fit", *map(str, photos * 3), "-o", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli.app", "fit", *map(str, photos * 3), "-o", str(out),
                              "--method", "A6-WP", "--upsample", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120

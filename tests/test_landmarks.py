@@ -1,4 +1,4 @@
-"""Tests of candidefit.landmarks: schemes, scheme CSV files, landmark readers and writer."""
+"""Tests of candidefit.fit.schemes: schemes, scheme CSV files, landmark readers and writer."""
 
 from __future__ import annotations
 
@@ -12,20 +12,22 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from candidefit.errors import InputError
-from candidefit.landmarks import (
+from candidefit.fit.schemes import (
     IBUG49_FROM_IBUG68,
     IBUG68_NAMES,
     LandmarkScheme,
     all_vertices,
-    format_pts,
     get_scheme,
     ibug49,
     ibug68,
+)
+from candidefit.io.landmarks import (
+    format_pts,
     inter_ocular_distance,
     read_landmarks,
     write_pts,
 )
-from candidefit.model import load_model
+from candidefit.model.wfm.lookup import load_model
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 IMAGES = SHARED / "images"
@@ -346,7 +348,8 @@ def test_format_pts_text():
 
 def _variant(model, path, n=None, triangles=None, n_units=None):
     """A valid model file that is not CANDIDE-3: fewer vertices, other triangles, fewer units."""
-    from candidefit.model import CandideModel, read_wfm, write_wfm
+    from candidefit.model.wfm.candide import CandideModel
+    from candidefit.model.wfm.wfm import read_wfm, write_wfm
 
     n = model.n_vertices if n is None else n
     tri = model.triangles[np.all(model.triangles < n, axis=1)] if triangles is None else triangles

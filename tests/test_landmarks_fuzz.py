@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from candidefit.errors import InputError
-from candidefit.landmarks import read_landmarks, read_scheme_csv
+from candidefit.fit.schemes import read_scheme_csv
+from candidefit.io.landmarks import read_landmarks
 
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

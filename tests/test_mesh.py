@@ -9,8 +9,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from candidefit.errors import InputError
-from candidefit.mesh import MESH_FILE_TYPES, export_mesh, mesh_file_type, read_mesh, to_trimesh
-from candidefit.model import deform
+from candidefit.io.mesh import (
+    MESH_FILE_TYPES,
+    export_mesh,
+    mesh_file_type,
+    read_mesh,
+    to_trimesh,
+)
+from candidefit.model.wfm.candide import deform
 
 UNUSED = [4, 35, 36, 37, 38, 39, 41, 42, 43]
 # worst coordinate error after a write/read round trip, for coordinates of size <= 3

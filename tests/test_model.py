@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 import candidefit.model as cm
-from candidefit.cli import main
+import candidefit.model.wfm.lookup as lookup
+from candidefit.cli.app.app import main
 from candidefit.errors import InputError
-from candidefit.model import (
-    MODEL_ENV_VAR, deform, find_model, format_wfm, install_model, parse_wfm, read_wfm, write_wfm,
-)
+from candidefit.model.wfm.candide import deform
+from candidefit.model.wfm.lookup import MODEL_ENV_VAR, find_model, install_model
+from candidefit.model.wfm.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
 
 UNUSED = [4, 35, 36, 37, 38, 39, 41, 42, 43]
 AUV_IDS = ["AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5", "AUV6", "AUV7", "AUV8", "AUV9", "AUV10"]
@@ -420,7 +421,7 @@ def places(tmp_path, monkeypatch, model_path):
         paths[name].write_bytes(data)
     paths["shared"] = model_path
     monkeypatch.delenv(MODEL_ENV_VAR, raising=False)
-    monkeypatch.setattr(cm, "user_model_path", lambda: paths["user"])
+    monkeypatch.setattr(lookup, "user_model_path", lambda: paths["user"])
     return paths
 
 
@@ -432,7 +433,7 @@ def test_lookup_order(places, monkeypatch, tmp_path):
     assert find_model() == places["user"]
     places["user"].unlink()
     # resolved: ../shared may be a symbolic link (a checkout beside a linked data folder)
-    assert find_model().resolve() == cm._repo_shared_path().resolve() == places["shared"].resolve()
+    assert find_model().resolve() == lookup._repo_shared_path().resolve() == places["shared"].resolve()
     assert cm.load_model().equals(cm.read_wfm(places["shared"]))
 
 
@@ -456,7 +457,7 @@ def test_explicit_directory_is_reported_as_directory(places, tmp_path):
 
 def test_nothing_found(places, monkeypatch, tmp_path):
     places["user"].unlink()
-    monkeypatch.setattr(cm, "_repo_shared_path", lambda: tmp_path / "no" / "candide3.wfm")
+    monkeypatch.setattr(lookup, "_repo_shared_path", lambda: tmp_path / "no" / "candide3.wfm")
     with pytest.raises(InputError) as info:
         find_model()
     msg = str(info.value)

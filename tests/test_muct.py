@@ -1,4 +1,4 @@
-"""Tests of the muct68 scheme and candidefit.muct: the table, the mirror mapping (checked
+"""Tests of the muct68 scheme and candidefit.io.muct: the table, the mirror mapping (checked
 against the file's ``ir`` rows), the subsets and the skipping of bad rows."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.landmarks import MUCT68_NAMES, get_scheme, muct68
-from candidefit.muct import (
+from candidefit.fit.schemes import MUCT68_NAMES, get_scheme, muct68
+from candidefit.io.muct import (
     MUCT68_MIRROR,
     mirror_face,
     mirror_landmarks,
@@ -239,7 +239,7 @@ def _small_file(tmp_path, extra_rows=()):
 
 
 def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
-    from candidefit.cli import app
+    from candidefit.cli.app.app import app
 
     _, by = _small_file(tmp_path)
     path, _ = _small_file(tmp_path, [["i004qa-mn", "0"] + by["i004qa-mn"][2:-1] + ["x"]])
@@ -276,7 +276,7 @@ def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
 
 def test_too_few_points_depends_on_the_variants(tmp_path, model):
     """A face with 5 paired points can be fitted by a weak-perspective variant, not by DLT."""
-    from candidefit.evaluation import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
 
     path, by = _small_file(tmp_path)
     row = by["i004qa-mn"]
@@ -296,9 +296,8 @@ def test_too_few_points_depends_on_the_variants(tmp_path, model):
 
 
 def test_muct_options_are_checked(tmp_path):
-    from candidefit.evaluation import EvaluationConfig
-
-    from candidefit.cli_common import cli_message
+    from candidefit.cli.app.common import cli_message
+    from candidefit.evaluation.protocol.protocol import EvaluationConfig
 
     # the library names the Python argument; the command line's message names the flag
     with pytest.raises(InputError, match="^.*none.csv: muct: no such file$") as exc:
@@ -320,8 +319,8 @@ def test_muct_options_are_checked(tmp_path):
 
 def test_muct_report_files(tmp_path, model):
     pytest.importorskip("matplotlib")
-    from candidefit.evaluation import EvaluationConfig, run_evaluation
-    from candidefit.report import write_report
+    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.protocol.report import write_report
 
     path, _ = _small_file(tmp_path)
     r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP", "DLT-S-lambda")), model)
@@ -338,7 +337,7 @@ def test_muct_report_files(tmp_path, model):
 def test_output_without_matplotlib_is_refused_before_the_run(tmp_path, monkeypatch):
     import importlib.util
 
-    from candidefit.cli import main
+    from candidefit.cli.app.app import main
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a))

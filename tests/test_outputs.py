@@ -22,19 +22,24 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from forked_cli import run_cli  # noqa: E402
-
 from candidefit.errors import InputError  # noqa: E402
-from candidefit.imaging import VideoOverlayWriter, count_video_frames, read_image, write_image  # noqa: E402
-from candidefit.io_utils import TMP_PREFIX, FileSet, remove_stale_temp_files  # noqa: E402
-from candidefit.safe_io import read_regular_file  # noqa: E402
-from candidefit.pipeline import (  # noqa: E402
+from candidefit.io.fileset import FileSet  # noqa: E402
+from candidefit.photo.imaging import (  # noqa: E402
+    VideoOverlayWriter,
+    count_video_frames,
+    read_image,
+    write_image,
+)
+from candidefit.photo.pipeline import (
     MAX_NAME_BYTES,
     check_output_dir,
     fit_image,
     output_names,
     write_outputs,
 )
+from candidefit.util.atomic import TMP_PREFIX, remove_stale_temp_files  # noqa: E402
+from candidefit.util.files import read_regular_file  # noqa: E402
+from forked_cli import run_cli  # noqa: E402
 
 BAD = os.fsdecode(b"caf\xff")  # a name that is not UTF-8 (os.fsdecode's surrogate escape)
 
@@ -98,7 +103,7 @@ def test_json_lists_its_files_and_stale_faces_are_removed(einstein_fit, model, t
 def test_a_failing_step_leaves_no_file_and_the_old_set(einstein_fit, model, tmp_path, monkeypatch):
     write_outputs(einstein_fit, tmp_path, model=model)
     before = {n: (tmp_path / n).read_bytes() for n in os.listdir(tmp_path)}
-    from candidefit.result import FitResult
+    from candidefit.fit.result import FitResult
 
     def broken(self):
         raise AttributeError("'ProjectiveCamera' object has no attribute 'R'")
@@ -140,7 +145,7 @@ def test_full_disk_keeps_the_old_set(einstein_fit, model, tmp_path):
 
 
 def test_short_video_is_refused(tmp_path, monkeypatch):
-    import candidefit.imaging as imaging
+    import candidefit.photo.imaging as imaging
 
     (tmp_path / "v.mp4").write_bytes(b"previous")
     monkeypatch.setattr(imaging, "count_video_frames", lambda path: 3)  # as on a full disk
@@ -351,7 +356,7 @@ def _has_pyarrow() -> bool:
 
 
 def test_an_unexpected_exception_is_reported_against_its_input(small_photo, fast_detector, tmp_path, monkeypatch):
-    from candidefit.result import FitResult
+    from candidefit.fit.result import FitResult
 
     calls = []
     real = FitResult.camera_vertices
@@ -378,8 +383,8 @@ def test_an_unexpected_exception_is_reported_against_its_input(small_photo, fast
 
 def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, model, tmp_path):
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
-    from candidefit.pipeline import track_video
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import track_video
 
     clip = _clip(tmp_path / "clip.avi", small_photo, 12)
     out = tmp_path / "out"
@@ -408,9 +413,9 @@ def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, mo
 
 def test_track_short_video_keeps_the_old_set(small_photo, model, tmp_path, monkeypatch):
     pytest.importorskip("dlib")
-    import candidefit.imaging as imaging
-    from candidefit.detect import DlibDetector
-    from candidefit.pipeline import track_video
+    import candidefit.photo.imaging as imaging
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import track_video
 
     clip = _clip(tmp_path / "clip.avi", small_photo, 4)
     out = tmp_path / "out"
@@ -425,9 +430,9 @@ def test_track_short_video_keeps_the_old_set(small_photo, model, tmp_path, monke
 
 def test_track_interrupted_while_finishing_keeps_a_partial_table(small_photo, model, tmp_path, monkeypatch):
     pytest.importorskip("dlib")
-    import candidefit.imaging as imaging
-    from candidefit.detect import DlibDetector
-    from candidefit.pipeline import track_video
+    import candidefit.photo.imaging as imaging
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import track_video
 
     clip = _clip(tmp_path / "clip.avi", small_photo, 3)
     out = tmp_path / "out"

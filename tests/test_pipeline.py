@@ -1,4 +1,4 @@
-"""Tests of candidefit.pipeline on the shared photos: fits to annotations, dlib landmarks,
+"""Tests of candidefit.photo.pipeline on the shared photos: fits to annotations, dlib landmarks,
 outputs (JSON, overlay, meshes), and video tracking on a tiny synthetic clip."""
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from hypothesis import strategies as st
 
 cv2 = pytest.importorskip("cv2")
 
-from candidefit.detect import box_iou, landmarks_box  # noqa: E402
 from candidefit.errors import InputError  # noqa: E402
-from candidefit.imaging import VideoOverlayWriter, read_image  # noqa: E402
-from candidefit.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
-from candidefit.mesh import read_mesh  # noqa: E402
-from candidefit.pipeline import (  # noqa: E402
+from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
+from candidefit.io.mesh import read_mesh  # noqa: E402
+from candidefit.photo.detect import box_iou, landmarks_box  # noqa: E402
+from candidefit.photo.imaging import VideoOverlayWriter, read_image  # noqa: E402
+from candidefit.photo.pipeline import (
     ExponentialSmoother,
     check_output_dir,
     fit_image,
@@ -34,7 +34,7 @@ ANNOTATED = {"einstein": "einstein.jpg", "image_0010": "image_0010.png"}
 @pytest.fixture(scope="module")
 def detector():
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
+    from candidefit.photo.detect import DlibDetector
 
     return DlibDetector()
 
@@ -243,7 +243,7 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     assert np.all(np.diff(x0) > 0)
     assert float(rows[0]["reprojection_rmse_px"]) < 10
     # the overlay video: every frame, the drawn ones differ from the input
-    from candidefit.imaging import iter_video_frames
+    from candidefit.photo.imaging import iter_video_frames
 
     frames = [f for _, _, f in iter_video_frames(out / "clip_overlay.mp4")]
     assert len(frames) == 5

@@ -3,8 +3,16 @@
 import numpy as np
 import pytest
 
-from candidefit.prior import (PRIORS, TopologyPrior, e_flip, e_flipw, make_prior, topology_prior,
-                              triangle_areas, triangle_normals)
+from candidefit.fit.prior import (
+    PRIORS,
+    TopologyPrior,
+    e_flip,
+    e_flipw,
+    make_prior,
+    topology_prior,
+    triangle_areas,
+    triangle_normals,
+)
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +57,9 @@ def test_prior_jacobian_matches_finite_differences(prior):
 def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
     """The solver's own linearisation (PriorTerm.linearise on the setup's edge derivatives,
     as _Solver._normal_equations calls it) against central differences of its residuals."""
-    from candidefit.fitting import FitOptions, prepare
-    from candidefit.landmarks import get_scheme
+    from candidefit.fit.options import FitOptions
+    from candidefit.fit.schemes import get_scheme
+    from candidefit.fit.setup import prepare
 
     setup = prepare(model, get_scheme("ibug68", model), FitOptions())
     term = make_prior(name, model.vertices, model.triangles, angle_deg=30.0)
@@ -130,8 +139,8 @@ def test_measures_agree_with_functions(model, prior):
 
 @pytest.fixture(scope="module")
 def noisy_faces(model):
-    from candidefit.landmarks import get_scheme
-    from candidefit.synthetic import SyntheticConfig, generate_faces
+    from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+    from candidefit.fit.schemes import get_scheme
 
     scheme = get_scheme("ibug68", model)
     return scheme, generate_faces(model, scheme, 4, seed=11, config=SyntheticConfig(jaw="vertices"))
@@ -139,7 +148,7 @@ def noisy_faces(model):
 
 @pytest.mark.parametrize("name", sorted(PRIORS))
 def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, name):
-    from candidefit.fitting import fit_landmarks
+    from candidefit.fit.fitting import fit_landmarks
 
     scheme, faces = noisy_faces
     lam = {"turn-hinge": 300.0}.get(name, 10.0)
@@ -154,7 +163,7 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
 
 
 def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, noisy_faces):
-    from candidefit.fitting import effective_lambda, fit_landmarks
+    from candidefit.fit.fitting import effective_lambda, fit_landmarks
 
     scheme, faces = noisy_faces
     for f in faces:
@@ -174,7 +183,7 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
                                           ("prior_hinge_weight", -1.0), ("lambda_floor", float("nan"))])
 def test_bad_prior_options_refused(model, noisy_faces, field, value):
     from candidefit.errors import InputError
-    from candidefit.fitting import fit_landmarks
+    from candidefit.fit.fitting import fit_landmarks
 
     scheme, faces = noisy_faces
     with pytest.raises(InputError, match=field.replace("_", "[-_]") if field != "prior_hinge_weight" else field):

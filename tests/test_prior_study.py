@@ -1,12 +1,18 @@
-"""The prior study (candidefit.prior_study): its identity measures and a small run."""
+"""The prior study (candidefit.evaluation.prior_study): its identity measures and a small run."""
 
 import json
 
 import numpy as np
 import pytest
 
-from candidefit.prior_study import (StudyConfig, identity_icc, identity_spread, run_prior_study,
-                                    study_configs, write_prior_study)
+from candidefit.evaluation.protocol.prior_study import (
+    StudyConfig,
+    identity_icc,
+    identity_spread,
+    run_prior_study,
+    study_configs,
+    write_prior_study,
+)
 
 
 def test_identity_measures_on_constructed_shapes():
@@ -26,7 +32,7 @@ def test_identity_measures_on_constructed_shapes():
 
 
 def test_study_configs_cover_every_prior_and_the_references():
-    from candidefit.prior import PRIORS
+    from candidefit.fit.prior import PRIORS
 
     configs = study_configs()
     assert {c.prior for c in configs if c.prior} == set(PRIORS)
@@ -57,7 +63,7 @@ _TIMINGS = {"wall_s", "time_ms_median"}
 
 
 def test_prior_study_with_two_workers_gives_the_same_numbers(model):
-    """jobs=2 (candidefit.workers.run_in_workers) computes exactly what jobs=1 does, rows in
+    """jobs=2 (candidefit.util.workers.run_in_workers) computes exactly what jobs=1 does, rows in
     the configurations' order; only the timings differ."""
     configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0)]
     kw = dict(subject_step=92, trials=2, frontal=6)

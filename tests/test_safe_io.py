@@ -1,4 +1,4 @@
-"""candidefit.safe_io and the readers built on it: only regular files are read, never blocking,
+"""candidefit.util.files and the readers built on it: only regular files are read, never blocking,
 and never more than the documented limits; everything else is an InputError naming the file."""
 
 from __future__ import annotations
@@ -11,12 +11,19 @@ from pathlib import Path
 
 import pytest
 
-from candidefit import safe_io
 from candidefit.errors import InputError
-from candidefit.landmarks import read_landmarks, read_scheme_csv
-from candidefit.model import install_model, read_wfm
-from candidefit.muct import read_muct
-from candidefit.safe_io import LANDMARK_MAX_BYTES, MODEL_MAX_BYTES, check_regular_file, read_regular_file
+from candidefit.fit.schemes import read_scheme_csv
+from candidefit.io.landmarks import read_landmarks
+from candidefit.io.muct import read_muct
+from candidefit.model.wfm.lookup import install_model
+from candidefit.model.wfm.wfm import read_wfm
+from candidefit.util import files as safe_io
+from candidefit.util.files import (
+    LANDMARK_MAX_BYTES,
+    MODEL_MAX_BYTES,
+    check_regular_file,
+    read_regular_file,
+)
 
 needs_fifo = pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs os.mkfifo (POSIX)")
 
@@ -181,13 +188,13 @@ def test_long_tokens_are_cut_in_messages(tmp_path):
 
 def test_no_limit_and_the_other_readers_share_the_checks(tmp_path):
     """``max_bytes=None`` reads everything; the mesh reader refuses a FIFO without blocking and
-    says ``not found`` in the one wording of :mod:`candidefit.safe_io`."""
+    says ``not found`` in the one wording of :mod:`candidefit.util.files`."""
     p = tmp_path / "big.bin"
     p.write_bytes(b"y" * (3 << 20))
     assert read_regular_file(p, None, "image") == b"y" * (3 << 20)
     assert check_regular_file(p, None, "video") == p
     pytest.importorskip("trimesh")
-    from candidefit.mesh import read_mesh
+    from candidefit.io.mesh import read_mesh
 
     with pytest.raises(InputError, match="^.*none.obj: mesh file not found$"):
         read_mesh(tmp_path / "none.obj")

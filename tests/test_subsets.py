@@ -4,9 +4,14 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.landmarks import get_scheme
-from candidefit.subsets import (correlation_matrix, correlation_subsets, estimable_columns,
-                                restrict_rows, split_parameters)
+from candidefit.fit.schemes import get_scheme
+from candidefit.fit.subsets import (
+    correlation_matrix,
+    correlation_subsets,
+    estimable_columns,
+    restrict_rows,
+    split_parameters,
+)
 
 
 def _check_valid(subsets, C, lambda_c, k):

@@ -1,4 +1,4 @@
-"""Tests of the synthetic ground-truth generator (candidefit.synthetic)."""
+"""Tests of the synthetic ground-truth generator (candidefit.evaluation.synthetic)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,16 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.landmarks import get_scheme
-from candidefit.prior import e_flip
-from candidefit.synthetic import (SyntheticConfig, fold_free_limits, generate_face, generate_faces,
-                                  max_displacement, noise_floor)
+from candidefit.evaluation.protocol.synthetic import (
+    SyntheticConfig,
+    fold_free_limits,
+    generate_face,
+    generate_faces,
+    max_displacement,
+    noise_floor,
+)
+from candidefit.fit.prior import e_flip
+from candidefit.fit.schemes import get_scheme
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +133,9 @@ def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertic
     """jaw="silhouette": every contour point is on an edge of the projected outline (the fit's
     own dynamic-contour outline), no nearer the face centre than its vertex, and the same
     face's other points and parameters are those of jaw="vertices"."""
-    from candidefit.fitting import FitOptions, prepare, projected_outline
+    from candidefit.fit.contour import projected_outline
+    from candidefit.fit.options import FitOptions
+    from candidefit.fit.setup import prepare
 
     setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
     moved = 0
@@ -153,7 +161,7 @@ def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertic
 
 
 def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, scheme):
-    from candidefit.fitting import fit_landmarks
+    from candidefit.fit.fitting import fit_landmarks
 
     for seed in (0, 1, 3):
         f = generate_face(model, scheme, seed)

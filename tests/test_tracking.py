@@ -1,5 +1,5 @@
 """Tracking that cannot run away: warm-started fits on videos of known motion against cold
-per-frame fits, and the warm-start guard (candidefit.pipeline.WarmStartGuard)."""
+per-frame fits, and the warm-start guard (candidefit.photo.pipeline.WarmStartGuard)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from candidefit.cameras import rotation_from_euler
-from candidefit.detect import Detection, landmarks_box
-from candidefit.fitting import FitOptions, fit_landmarks
-from candidefit.landmarks import read_landmarks
-from candidefit.pipeline import (
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import FitOptions
+from candidefit.geometry.rotations import rotation_from_euler
+from candidefit.io.landmarks import read_landmarks
+from candidefit.photo.detect import Detection, landmarks_box
+from candidefit.photo.pipeline import (
     WARM_START_LEAK,
     FaceFit,
     WarmStartGuard,
@@ -90,7 +91,7 @@ def tracked(shared_dir, model, tmp_path_factory):
     the warm fit, face size in px, frame size)}``."""
     cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.detect import DlibDetector
+    from candidefit.photo.detect import DlibDetector
 
     detector = CachingDetector(DlibDetector(upsample=0))  # faces of ~130 px: one scan is enough
     tmp = tmp_path_factory.mktemp("motion")
@@ -255,7 +256,7 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli_photo import track
+    from candidefit.cli.app.photo import track
 
     app = typer.Typer(pretty_exceptions_enable=False)
     app.command()(track)
@@ -280,7 +281,7 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     """A guard that rejects frame 2's warm start: that frame is fitted cold, its row says so,
     and the summary and the warnings count it."""
     pytest.importorskip("cv2")
-    import candidefit.pipeline as pipeline
+    import candidefit.photo.pipeline as pipeline
 
     calls = []
 

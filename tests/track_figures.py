@@ -23,10 +23,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import candidefit.pipeline as pipeline  # noqa: E402
-from candidefit.detect import DlibDetector  # noqa: E402
-from candidefit.model import load_model  # noqa: E402
-from test_tracking import MOTIONS, PHOTOS, WIDTH, CachingDetector, motion_frames, write_video  # noqa: E402
+import candidefit.photo.pipeline as pipeline  # noqa: E402
+from candidefit.model.wfm.lookup import load_model  # noqa: E402
+from candidefit.photo.detect import DlibDetector  # noqa: E402
+from test_tracking import (  # noqa: E402
+    MOTIONS,
+    PHOTOS,
+    WIDTH,
+    CachingDetector,
+    motion_frames,
+    write_video,
+)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 

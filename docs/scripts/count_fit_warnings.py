@@ -2,7 +2,7 @@
 
 Runs the fits of ``candidefit evaluate`` (synthetic, 200 faces, with the sweeps) and of
 ``candidefit evaluate --data real`` (annotated and dlib-detected photos) through
-:func:`candidefit.evaluation.evaluate_face` with a wrapper that keeps each result's
+:func:`candidefit.evaluation.protocol.evaluate_face` with a wrapper that keeps each result's
 ``warning_codes``, and prints the counts per code and method, every warned fit, and the largest
 RMS-error-to-radius ratio per method and group (docs/estimator.md, "Sanity checks").
 
@@ -16,11 +16,11 @@ import collections
 from concurrent.futures import ProcessPoolExecutor
 
 from candidefit import load_model
-from candidefit.checks import rms_radius
-from candidefit.evaluation import EvaluationConfig, evaluate_face, fit_configs, real_faces
-from candidefit.fitting import fit_landmarks
-from candidefit.landmarks import get_scheme
-from candidefit.synthetic import face_seeds, generate_face
+from candidefit.fit.checks import rms_radius
+from candidefit.evaluation.protocol import EvaluationConfig, evaluate_face, fit_configs, real_faces
+from candidefit.fit import fit_landmarks
+from candidefit.fit.schemes import get_scheme
+from candidefit.evaluation.synthetic import face_seeds, generate_face
 
 
 def run_face(task):

@@ -45,7 +45,7 @@ class InputError(CandidefitError, ValueError):
         self.param = param
         super().__init__(str(self))
 
-    def with_param_name(self, name: str) -> "InputError":
+    def with_param_name(self, name: str) -> InputError:
         """The same error with the argument called ``name`` (e.g. ``--lambda`` for
         ``lambda_t``): every whole-word occurrence of :attr:`param` in the message is replaced."""
         import re

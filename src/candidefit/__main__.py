@@ -1,0 +1,7 @@
+"""``python -m candidefit``."""
+
+import sys
+
+from candidefit.cli.app.app import main
+
+sys.exit(main())

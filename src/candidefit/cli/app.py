@@ -1,0 +1,349 @@
+"""The ``candidefit`` command line (Typer).
+
+Every command reports user errors (:class:`~candidefit.errors.InputError`, and the parser's
+usage errors: unknown option or command, a value of the wrong type or range) as one line on
+stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no traceback.
+:func:`main` maps the outcomes to exit statuses (0, 1 partial batch, 2 user error, 130
+interrupted) and keeps library warnings off the terminal.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.app.common import (
+    JsonOpt,
+    ModelOpt,
+    cli_message,
+    error_line,
+    stderr_line,
+    warning_line,
+)
+from candidefit.cli.app.common import print_json as _print_json
+from candidefit.errors import CandidefitError, InputError
+
+app = typer.Typer(
+    name="candidefit",
+    help="Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True)
+app.add_typer(model_app, name="model")
+
+
+
+@app.command()
+def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
+    """Print a summary of the CANDIDE-3 model: sizes, unit names, where it was found."""
+    from candidefit.model.wfm.lookup import load_model
+
+    m = load_model(model)
+    summary = m.summary()
+    if json_out:
+        _print_json(summary)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(f"[bold]CANDIDE-3 model[/bold] {summary['model_path']}")
+    t = Table(show_header=False, box=None)
+    for k in ("vertices", "used_vertices", "triangles", "shape_units", "animation_units"):
+        t.add_row(k.replace("_", " "), str(summary[k]))
+    con.print(t)
+    con.print("[bold]shape units:[/bold] " + "; ".join(summary["shape_unit_names"]))
+    con.print("[bold]animation units:[/bold] " + "; ".join(
+        f"{i}" + (f" [{u}]" if u else "") for i, u in zip(summary["animation_unit_ids"],
+                                                          summary["animation_unit_fap_units"])))
+
+
+@app.command()
+def subsets(
+    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68, ibug49, all, or a CSV file (point,vertex)."),
+    lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
+    full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S instead of the rows of the feature-point vertices."),
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
+    from candidefit.fit.schemes import get_scheme
+    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, split_parameters
+    from candidefit.model.wfm.lookup import load_model
+
+    lc = LAMBDA_C_DEFAULT if lambda_c is None else lambda_c
+    if not 0.0 < lc <= 1.0:
+        raise InputError(f"--lambda-c must be in (0, 1], got {lc}")
+    m = load_model(model)
+    scheme = get_scheme(landmarks, m)
+    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full)
+    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full)
+    out = {
+        "landmarks": scheme.name,
+        "feature_points": int(len(scheme.vertex_indices)),
+        "lambda_c": lc,
+        "correlation": "full" if full else "restricted",
+        "estimable_animation_units": len(a.estimable),
+        "estimable_shape_units": len(s.estimable),
+        "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
+        "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
+        "animation_subsets": a.subset_names(),
+        "shape_subsets": s.subset_names(),
+    }
+    if json_out:
+        _print_json(out)
+        return
+    typer.echo(f"scheme {scheme.name}: {out['feature_points']} feature points with vertices; "
+               f"lambda_c = {lc} ({out['correlation']} correlation)")
+    typer.echo(f"estimable: {out['estimable_animation_units']} of {m.n_animation_units} animation units, "
+               f"{out['estimable_shape_units']} of {m.n_shape_units} shape units")
+    if out["non_estimable_animation_units"]:
+        typer.echo("not estimable (animation): " + "; ".join(out["non_estimable_animation_units"]))
+    if out["non_estimable_shape_units"]:
+        typer.echo("not estimable (shape): " + "; ".join(out["non_estimable_shape_units"]))
+    for label, subs in (("shape", out["shape_subsets"]), ("animation", out["animation_subsets"])):
+        for k, U in enumerate(subs):
+            typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
+
+
+@app.command()
+def bench(
+    faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
+    method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
+    repeat: int = typer.Option(3, "--repeat", min=1, help="Time each fit this many times and keep the fastest."),
+    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos fit_shape_and_pose (needs eos-py)."),
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Median time per fit of every method on a fixed, seeded set of synthetic faces (one thread)."""
+    from candidefit.evaluation.protocol.bench import run_benchmark, run_eos_benchmark
+    from candidefit.fit.options import get_method
+    from candidefit.model.wfm.lookup import load_model
+
+    methods = [get_method(m_).name for m_ in method] if method else None
+    m = load_model(model)
+    out = run_benchmark(m, faces, seed, methods, repeat)
+    if eos_bench:
+        from candidefit.util.paths import shared_dir
+
+        shared = shared_dir()
+        out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
+        if out["eos"] is None:
+            warning_line("eos-py is not installed; skipping the eos comparison")
+    if json_out:
+        _print_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"median time per fit, {faces} synthetic iBUG-68 faces, 1 thread")
+    for col in ("method", "ms median", "ms p90", "mse px²", "e_flip"):
+        t.add_column(col, justify="right" if col != "method" else "left")
+    for name, d in out["methods"].items():
+        t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+    Console().print(t)
+    if out.get("eos"):
+        e = out["eos"]
+        typer.echo(f"on the {e['faces']} annotated photos (68 points): eos fit_shape_and_pose "
+                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms (median)")
+
+
+def _register_commands() -> None:
+    from candidefit.cli.app.evaluate import evaluate
+    from candidefit.cli.app.photo import demo, fit, track
+
+    app.command()(fit)
+    app.command()(track)
+    app.command()(demo)
+    app.command()(evaluate)
+
+
+_register_commands()
+
+
+@model_app.command("install")
+def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, readable=True,
+                                              help="The .wfm file to validate and install.")):
+    """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory."""
+    from candidefit.model.wfm.lookup import install_model
+
+    dest = install_model(file)
+    typer.echo(f"installed {file} -> {dest}")
+
+
+@model_app.command("path")
+def model_path(model: Path | None = ModelOpt):
+    """Print where the model is found (and every place searched)."""
+    from candidefit.model.wfm.lookup import find_model, model_search_path
+
+    for how, p in model_search_path(model):
+        typer.echo(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
+    typer.echo(f"using: {find_model(model)}")
+
+
+def _one_blas_thread() -> None:
+    """Fits work on matrices of a few hundred entries, where BLAS threads only add overhead
+    (measured: 3x slower with OpenBLAS's default threads on 2 cores); worker processes
+    (``evaluate --jobs``) give the parallelism instead."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+    except Exception:  # noqa: BLE001 - a speed setting, never a reason to fail
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; return its exit status.
+
+    Exit status: 0 success; 1 a batch where some inputs failed (or an unexpected
+    :class:`~candidefit.errors.CandidefitError`); 2 a user error (bad option or file, unknown
+    command, no command) or a batch where nothing succeeded; 130 interrupted (Ctrl-C). Every
+    error is exactly one line on stderr, ``candidefit: error: ...``; no traceback.
+
+    Library warnings (NumPy/SciPy ``RuntimeWarning`` ...) are not shown: the fit records what
+    matters in the result's ``warnings`` (unless Python's own ``-W`` / ``PYTHONWARNINGS``
+    options ask for them).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name (default ``sys.argv[1:]``).
+    """
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
+    _one_blas_thread()
+    with warnings.catch_warnings(), _sigint_noted() as interrupted:
+        if not sys.warnoptions:
+            warnings.simplefilter("ignore")
+        try:
+            return _run(argv, interrupted)
+        except KeyboardInterrupt:  # outside Typer's own handling (which gives status 130)
+            return _interrupted()
+        except BrokenPipeError:  # `candidefit ... | head`: the reader went away; stay quiet
+            _silence_stdout()
+            return 1
+
+
+@contextmanager
+def _sigint_noted():
+    """Ctrl-C raises KeyboardInterrupt as usual, and is also noted: an interrupt can surface as
+    another exception (an interrupted import of a C extension is an ``ImportError``), which is
+    then reported as the interruption it was. Yields ``interrupted()`` -> bool."""
+    noted: list[int] = []
+
+    def on_sigint(signum, frame):
+        noted.append(signum)
+        raise KeyboardInterrupt
+
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield lambda: False  # SIGINT ignored (started in the background) or handled by the caller
+        return
+    try:
+        previous = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: Python handles signals there only
+        yield lambda: False
+        return
+    try:
+        yield lambda: bool(noted)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
+    """The Typer app, with every error it raises turned into one line and an exit status."""
+    try:
+        rc = app(args=argv, prog_name="candidefit", standalone_mode=False)
+    except InputError as exc:
+        error_line(cli_message(exc))
+        return 2
+    except CandidefitError as exc:
+        error_line(str(exc))
+        return 1
+    except typer.Exit as exc:
+        return int(exc.exit_code or 0)
+    except typer.Abort:  # Typer's answer to end-of-input at a prompt or Ctrl-C
+        return _interrupted()
+    except SystemExit as exc:  # Typer exits on its own after a broken pipe
+        return exc.code if isinstance(exc.code, int) else 1
+    except Exception as exc:
+        if interrupted():  # Ctrl-C that surfaced as another exception
+            return _interrupted()
+        if not _is_usage_error(exc):
+            raise  # a bug: its traceback is the useful report
+        return _usage_error(exc, argv)
+    if rc == 130:  # Typer turns KeyboardInterrupt inside a command into exit status 130
+        return _interrupted()
+    return rc if isinstance(rc, int) else 0
+
+
+def _is_usage_error(exc: Exception) -> bool:
+    """A command-line usage error of Typer's parser.
+
+    Typer >= 0.20 bundles its own Click (``typer._click``; no ``click`` package is installed)
+    whose exceptions derive from ``typer.TyperException``; older Typer uses Click's. Both carry
+    ``exit_code`` and ``format_message()``, which is what is checked (no import of either).
+    """
+    return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
+
+
+def _usage_error(exc: Exception, argv: list[str] | None) -> int:
+    """One error line for a usage error (exit status 2); the help of a bare group goes to stdout.
+
+    ``candidefit`` (or ``candidefit model``) without a command prints the help on stdout, then
+    one error line ``candidefit: error: missing command`` on stderr, and exits with 2.
+    """
+    ctx = getattr(exc, "ctx", None)
+    path = getattr(ctx, "command_path", None) or _command_path(sys.argv[1:] if argv is None else argv)
+    message = exc.format_message().strip()
+    if _is_no_args_help(exc):
+        if message:  # plain Click formats the help into the message; Typer's rich help is printed already
+            sys.stdout.write(message + "\n")
+            sys.stdout.flush()
+        error_line(f"missing command (the commands are listed above; '{path} --help')")
+        return 2
+    error_line(f"{message.rstrip('.')} (see '{path} --help')")
+    return 2
+
+
+def _command_path(argv: list[str]) -> str:
+    """``candidefit`` and the (sub)command names that ``argv`` starts with, for the help hint."""
+    group, path = typer.main.get_command(app), ["candidefit"]
+    for token in argv:
+        sub = getattr(group, "commands", {}).get(token)
+        if sub is None:
+            break
+        group = sub
+        path.append(token)
+    return " ".join(path)
+
+
+def _is_no_args_help(exc: Exception) -> bool:
+    """Click's (and Typer's bundled Click's) 'no arguments: show the help' signal."""
+    return any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__)
+
+
+def _interrupted() -> int:
+    stderr_line("candidefit: interrupted")
+    return 130
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device so that the interpreter's final flush cannot fail."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

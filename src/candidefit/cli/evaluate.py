@@ -1,0 +1,228 @@
+"""``candidefit evaluate``: the evaluation of issue #4 as a command (registered in cli.py with
+``app.command("evaluate")(evaluate)``).
+
+Prints the per-variant table (or, with ``--json``, one JSON object on stdout), shows a progress
+bar on stderr, and with ``-o DIR`` (checked before the run: a file or an unwritable folder is
+one error line, exit 2) writes the Markdown report, plots, results.json and
+records.csv. On real data the table is printed per group of faces (``annotated``: the ``.pts``
+beside an image; ``dlib``: every detected face); warning lines (unreadable images skipped, the
+``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``.
+With ``--data muct`` the MUCT faces are fitted (``--muct FILE``, ``--subset``, ``--faces``);
+the printed tables are the paper's 104-face protocol beside the paper, every face, every camera,
+the consistency measures and the issue's targets; a skipped row is one warning line. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2); ``--jobs`` above the
+usable CPUs is capped to them with one warning line; Ctrl-C stops the workers and exits with 130.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.app.common import warning_line
+from candidefit.errors import InputError
+
+__all__ = ["evaluate"]
+
+
+def _parse_variants(text: str | None):
+    from candidefit.evaluation.protocol.protocol import VARIANTS
+
+    if text is None:
+        return VARIANTS
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not names:
+        raise InputError("--variants: give at least one variant")
+    return names
+
+
+def _command_line() -> str | None:
+    if len(sys.argv) > 1 and sys.argv[1] == "evaluate":
+        return "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    return None
+
+
+def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> None:
+    """``evaluate --prior-study``: run :func:`candidefit.evaluation.prior_study.run_prior_study`, print its
+    table (or the JSON object), write its files with ``-o``."""
+    from candidefit.evaluation.protocol.prior_study import (
+        run_prior_study,
+        study_table,
+        write_prior_study,
+    )
+
+    study = run_prior_study(model, jobs=jobs, seed=seed)
+    if output is not None:
+        written = write_prior_study(study, output, _command_line())
+        if not json_out:
+            err.print(f"wrote {len(written)} files to {output}")
+    if json_out:
+        from candidefit.cli.app.common import print_json
+        from candidefit.fit.result import _clean
+
+        print_json(_clean(study))
+        return
+    typer.echo(study_table(study), nl=False)
+
+
+def _capped_jobs(jobs: int) -> int:
+    """``--jobs``, at most the number of usable CPUs (one warning line when capped)."""
+    from candidefit.evaluation.protocol.protocol import usable_cpus
+
+    n = usable_cpus()
+    if jobs > n:
+        warning_line(f"--jobs {jobs} is more than the {n} usable CPUs; using {n}")
+        return n
+    return jobs
+
+
+def _check_output(output: Path) -> None:
+    """Refuse an ``-o`` that cannot take the report (a file, an unwritable folder) or a missing
+    matplotlib, before anything runs.
+
+    Raises
+    ------
+    InputError
+        Naming the folder or the missing package.
+    """
+    from importlib.util import find_spec
+
+    from candidefit.photo.pipeline import check_output_dir
+
+    if find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
+        raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
+    check_output_dir(output)
+
+
+def evaluate(
+    data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth), real (photos: .pts "
+                             "annotations and dlib-detected faces) or muct (the paper's data set)."),
+    muct: Path | None = typer.Option(None, "--muct", help="MUCT landmark CSV (default "
+                                        "../shared/muct/muct68.csv); with --data muct."),
+    subset: str = typer.Option("all", "--subset", help="MUCT faces: all (5,000) or frontal (camera a, "
+                               "not mirrored: 500)."),
+    faces: int | None = typer.Option(None, "--faces", help="MUCT: only the first N faces of the subset "
+                                        "(ordered by subject, session, camera, mirror)."),
+    images: Path | None = typer.Option(None, "--images", help="Folder of real images, .pts annotations "
+                                          "beside them where there are (default ../shared/images)."),
+    trials: int = typer.Option(200, "--trials", min=1, help="Number of synthetic faces."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
+    noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
+    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all (--data muct: muct68)."),
+    lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
+    lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs)."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here."),
+    json_out: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
+    variants: str | None = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
+    no_sweeps: bool = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps."),
+    no_detect: bool = typer.Option(False, "--no-detect", help="Real data: annotated faces only (no dlib group)."),
+    jaw: str = typer.Option("silhouette", "--jaw", help="Synthetic jaw-line points: silhouette (on the projected "
+                            "outline, fitted with the dynamic contour) or vertices (fixed vertices, fixed contour)."),
+    prior_study: bool = typer.Option(False, "--prior-study", help="Instead: the prior study (every prior over a "
+                                     "λ_t sweep on MUCT and synthetic faces; Pareto plot and table with -o)."),
+    model: Path | None = typer.Option(None, "--model", help="CANDIDE-3 .wfm file."),
+):
+    """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.protocol.report import main_table, write_report
+    from candidefit.evaluation.protocol.synthetic import SyntheticConfig
+    from candidefit.model.wfm.lookup import load_model
+
+    config = None if prior_study else EvaluationConfig(
+        data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks, lambda_t=lambda_t,
+        lambda_c=lambda_c, variants=_parse_variants(variants), jobs=jobs, images=images, sweeps=not no_sweeps,
+        synthetic=SyntheticConfig(jaw=jaw), detect=not no_detect, muct=muct, subset=subset,
+        faces=faces).validated()
+    if output is not None:
+        _check_output(output)  # before the run: a bad -o must not cost the whole evaluation
+    m = load_model(model)
+    err = Console(stderr=True)
+    if prior_study:
+        _prior_study(m, output, json_out, _capped_jobs(jobs), seed, err)
+        return
+    config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
+    with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True,
+                  disable=not err.is_terminal) as bar:  # no bar in a log file
+        task = bar.add_task(f"{config.data}", total=None)
+
+        def progress(done, total):
+            bar.update(task, completed=done, total=total)
+
+        result = run_evaluation(config, m, progress,
+                                warn=warning_line)
+    if output is not None:
+        command = "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]) \
+            if len(sys.argv) > 1 and sys.argv[1] == "evaluate" else None
+        written = write_report(result, output, command)
+        if not json_out:
+            err.print(f"wrote {len(written)} files to {output}")
+    s = result.summary
+    if json_out:
+        from candidefit.cli.app.common import print_json
+        from candidefit.fit.result import _clean
+
+        print_json(_clean(s))
+        return
+    con = Console()
+    if not con.is_terminal:
+        con = Console(width=170)  # a pipe or file gets the whole table, unsquashed
+    if s["data"] == "muct":
+        _print_muct(con, s)
+        return
+    groups = s.get("groups") or {None: s}
+    for g, block in groups.items():
+        block = {**s, **block}
+        headers, rows = main_table(block)
+        title = (f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
+                 + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else "")) if g is None \
+            else f"real faces, group {g}: {len(block['faces'])}"
+        con.print(_table(title, headers, rows))
+        comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+        if comp and comp["mse_reduction_pct"] is not None:
+            con.print(("" if g is None else f"[{g}] ")
+                      + f"DLT-S-lambda vs A6-WP: MSE {comp['mse_reduction_pct']:.1f}% lower, mean E_flip "
+                      f"{(comp['e_flip_reduction_pct'] or 0):.1f}% lower, MSE lower on "
+                      f"{comp['mse_lower_on_faces']}/{comp['faces_compared']} faces (paper: 90.5%, 94.7%)")
+    if s["failed"]:
+        con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
+    con.print(f"{s['fits']} fits in {s['wall_time_s']:.1f} s")
+
+
+def _table(title: str, headers: list, rows: list):
+    """A rich table: the first column left-aligned, the numbers right-aligned."""
+    from rich.table import Table
+
+    t = Table(title=title)
+    for i, h in enumerate(headers):
+        t.add_column(h, justify="left" if i == 0 else "right")
+    for r in rows:
+        t.add_row(*r)
+    return t
+
+
+def _print_muct(con, s: dict) -> None:
+    """The MUCT tables: paper protocol beside the paper, all faces, per camera, targets."""
+    from candidefit.evaluation.protocol.report import muct_tables
+
+    for title, (headers, rows) in muct_tables(s).items():
+        con.print(_table(title, headers, rows))
+    if s["skipped"]:
+        con.print(f"[yellow]{s['skipped']} of {s['rows']} rows skipped[/yellow] (see the warnings)")
+    if s["failed"]:
+        con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
+    con.print(f"{s['fits']} fits of {s['faces']} faces in {s['wall_time_s']:.1f} s with {s['jobs']} job(s)")

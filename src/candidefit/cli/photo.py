@@ -1,0 +1,476 @@
+"""Command functions for photos and videos: ``fit``, ``track`` and ``demo``.
+
+They are plain Typer command functions; :mod:`candidefit.cli.app` registers them
+(``app.command()(fit)`` ...). Every problem with one input (an unreadable or non-image file,
+an image without a face, a corrupt video, a file that cannot be written) is printed as one
+line ``candidefit: error: FILE: message`` on stderr and the other inputs are still processed.
+
+Every exception while one input is processed (a bug included) is reported against that input
+on one line, and the batch goes on. Inputs of the same file stem get distinct output names
+(``x``, ``x-2``, in input order; a warning line says so, and ``notes`` in the JSON).
+
+Exit status: 0 when every input was processed, 1 when some failed, 2 when nothing could be
+done (every input failed, a bad option, or an output folder that cannot be written), 128 +
+the signal number when interrupted by SIGINT (130) or SIGTERM (143): the outputs committed
+so far stay, the input in progress leaves nothing (``track`` keeps its frames done as the
+``NAME_track.partial`` set).
+
+``--json`` prints exactly one JSON object on stdout: for one input the per-image object
+(``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``, ``outputs``; plus ``error``
+if it failed), for several inputs ``{"images": [per-image object, ...]}``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.app.common import (
+    JsonOpt,
+    ModelOpt,
+    cli_message,
+    error_line,
+    stderr_line,
+    warning_line,
+)
+from candidefit.cli.app.common import print_json as _print_json
+from candidefit.errors import CandidefitError, FitError, InputError
+
+__all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
+
+#: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
+DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
+
+MethodOpt = typer.Option("DLT-S-lambda", "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")
+LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
+PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, "
+                        "area-normals or turn-hinge (docs/estimator.md).")
+LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
+CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
+FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
+ContourOpt = typer.Option("dynamic", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
+UpsampleOpt = typer.Option(None, "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).")
+CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
+MinScoreOpt = typer.Option(None, "--min-score", help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); lower ones are ignored, also by --all-faces.", show_default=False)
+
+
+def _printable(text) -> str:
+    """``text`` with file-name bytes that are not UTF-8 shown as ``\\xff`` escapes."""
+    from candidefit.util.paths import shown_path
+
+    return shown_path(str(text))
+
+
+def _error(message) -> None:
+    """``candidefit: error: MESSAGE`` as exactly one stderr line (:func:`cli_common.error_line`)."""
+    error_line(_printable(message))
+
+
+def _warning(message) -> None:
+    """``candidefit: warning: MESSAGE`` as exactly one stderr line (:func:`cli_common.warning_line`)."""
+    warning_line(_printable(message))
+
+
+def _count_warnings(counts: Counter, face) -> None:
+    """Count a tracked frame's warning codes in ``counts`` (key ``''``: frames with any)."""
+    codes = set(face.result.warning_codes) if face is not None else set()
+    if codes:
+        counts.update(codes | {""})
+
+
+def _check_faces(source, faces) -> None:
+    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``, one line
+    each) and refuse the input if a face's result is not finite (NaN or inf somewhere).
+
+    Raises
+    ------
+    FitError
+        A face whose :attr:`FitResult.finite` is False (nothing of this input is written).
+    """
+    for k, face in enumerate(faces):
+        for w in face.result.warnings:
+            _warning(f"{source}: face {k}: {w}")
+    bad = [k for k, face in enumerate(faces) if not face.result.finite]
+    if bad:
+        raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
+                       "nothing written for this input")
+
+
+def _echo(message) -> None:
+    typer.echo(_printable(message))
+
+
+def _input_error(source, exc: Exception) -> str:
+    """One line reporting ``exc`` against the input ``source``: ``SOURCE: message``.
+
+    An error that names the input already is kept as it is; one naming another file (an
+    output) or none gets the input in front; an unexpected exception (a bug) is shown with
+    its type. Library argument names become flags (:func:`cli_common.cli_message`); line
+    breaks are escaped when the line is printed (:func:`cli_common.error_line`).
+    """
+    if isinstance(exc, CandidefitError):
+        msg = cli_message(exc)
+        if getattr(exc, "path", None) != str(source):
+            msg = f"{source}: {msg}"
+    else:
+        msg = f"{source}: internal error ({type(exc).__name__}): {exc}"
+    return msg
+
+
+def _interruptible(tail: str = "the input in progress was not written"):
+    """Decorator: run the command with SIGINT and SIGTERM raising
+    :class:`candidefit.util.signals.Interrupted` (temporary files are removed on the way out);
+    an interruption is reported on one line, ``candidefit: interrupted (SIGINT): ...``, and
+    the exit status is ``128 + signal``."""
+    import functools
+    import signal
+
+    def wrap(command):
+        @functools.wraps(command)
+        def run(*args, **kwargs):
+            from candidefit.util.signals import signals_raise
+
+            with signals_raise():
+                try:
+                    return command(*args, **kwargs)
+                except KeyboardInterrupt as exc:
+                    signum = getattr(exc, "signum", int(signal.SIGINT))
+                    if signum == signal.SIGINT:  # candidefit.cli.app.main prints its one line for 130
+                        raise typer.Exit(130) from None
+                    stderr_line(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
+                                f"written are complete, {tail}")
+                    raise typer.Exit(128 + signum) from None
+
+        return run
+
+    return wrap
+
+
+MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).")
+
+
+def _max_pixels(value: int | None) -> int:
+    from candidefit.util.files import DEFAULT_MAX_PIXELS
+
+    if value is None:
+        return DEFAULT_MAX_PIXELS
+    if value < 0:
+        raise InputError(f"--max-pixels must be 0 (no limit) or positive, got {value}")
+    return value
+
+
+def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None) -> dict:
+    kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
+    if prior is not None:
+        kw["prior"] = prior
+    if lambda_t is not None:
+        kw["lambda_t"] = lambda_t
+    if lambda_c is not None:
+        kw["lambda_c"] = lambda_c
+    return kw
+
+
+def _options(kw: dict):
+    from dataclasses import replace
+
+    from candidefit.fit.options import FitOptions
+
+    return replace(FitOptions(), **kw).validated()
+
+
+def _exit_status(n_ok: int, n_failed: int) -> int:
+    if n_failed == 0:
+        return 0
+    return 1 if n_ok else 2
+
+
+def pose_of(result) -> dict:
+    """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult's head pose (None without one)."""
+    d = result.pose_dict() or {}
+    return {k: d.get(k) for k in ("yaw", "pitch", "roll")}
+
+
+def _face_line(k: int, face) -> str:
+    """The text summary of one face; without a head pose it says so instead of printing angles
+    (the reason is the face's ``no_head_pose`` warning line)."""
+    r = face.result
+    if r.has_pose:
+        p = pose_of(r)
+        pose = "yaw/pitch/roll " + "/".join(f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
+    else:
+        pose = "no head pose (see the no_head_pose warning)"
+    score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
+    return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}{pose}  "
+            f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
+
+
+@_interruptible()
+def fit(
+    images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE arguments; nothing is written in the --image/--image-size form without -o)."),
+    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1 of the best)."),
+    landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) instead of detection."),
+    image: Path | None = typer.Option(None, "--image", help="The photo the --landmarks belong to (for its size and the overlay)."),
+    image_size: tuple[int, int] | None = typer.Option(None, "--image-size", help="Image width and height in pixels, when there is no photo.", show_default=False),
+    scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of --landmarks: ibug68, ibug49, all or a CSV file."),
+    method: str = MethodOpt,
+    lambda_t: float | None = LambdaOpt,
+    prior: str | None = PriorOpt,
+    lambda_c: float | None = LambdaCOpt,
+    camera: str | None = CameraOpt,
+    focal_length: float | None = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: int | None = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    min_score: float | None = MinScoreOpt,
+    max_pixels: int | None = MaxPixelsOpt,
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
+
+    \b
+    candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
+    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
+    """
+    from candidefit.model.wfm.lookup import load_model
+    from candidefit.photo.pipeline import (
+        check_output_dir,
+        fit_image,
+        output_names,
+        write_outputs,
+    )
+
+    images = list(images or [])
+    if image is not None:
+        if images:
+            raise InputError("give the photo either as IMAGE or as --image, not both")
+        images = [image]
+    if landmarks is None and image_size is not None:
+        raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
+    if landmarks is not None and len(images) > 1:
+        raise InputError(f"--landmarks holds one face of one photo, but {len(images)} photos were given")
+    if not images and landmarks is None:
+        raise InputError("give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H")
+    if landmarks is not None and not images and image_size is None:
+        raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    m = load_model(model)
+    out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
+    if out_dir is not None:
+        check_output_dir(out_dir)  # an unwritable folder: one line, nothing done (exit 2)
+
+    max_px = _max_pixels(max_pixels)
+    detector = None
+    inputs: list = images if images else [None]
+    names = output_names([Path(p).stem if p is not None else "landmarks" for p in inputs])
+    results: list[dict] = []
+    n_ok = n_failed = 0
+    for path, (name, note) in zip(inputs, names):  # one iteration per photo
+        source = path if path is not None else landmarks
+        entry: dict = {"image": None if path is None else str(path), "faces": []}
+        try:
+            if note is not None and out_dir is not None:
+                _warning(f"{source}: {note}")
+            if landmarks is None and detector is None:
+                from candidefit.photo.detect import DlibDetector
+
+                detector = DlibDetector(upsample=upsample, cnn=cnn)
+            res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
+                            model=m, options=options, image_size=image_size, min_score=min_score,
+                            max_pixels=max_px)
+            if not res.faces:
+                low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
+                raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
+            _check_faces(source, res.faces)
+            entry = write_outputs(res, out_dir, name=name, model=m) if out_dir is not None else res.to_dict()
+            n_ok += 1
+            if not json_out:
+                _echo(f"{source}: {len(res.faces)} of "
+                      f"{res.n_detected} face(s) fitted in {res.timing['total']:.2f} s")
+                for k, face in enumerate(res.faces):
+                    _echo(_face_line(k, face))
+                if out_dir is not None:
+                    o = entry["outputs"]
+                    _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], o["overlay"], o["json"]] if p))
+        except Exception as exc:  # noqa: BLE001 - reported against this input; the batch goes on
+            n_failed += 1
+            _error(_input_error(source, exc))
+            entry["error"] = str(exc)
+        if note is not None and out_dir is not None:
+            entry["notes"] = [note]
+        results.append(entry)
+    if json_out:
+        _print_json(results[0] if len(results) == 1 else {"images": results})
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)
+
+
+@_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
+def track(
+    videos: list[Path] = typer.Argument(..., help="Video files (mp4, avi, mov, mkv...)."),
+    output: Path = typer.Option(Path("."), "-o", "--output", help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4."),
+    smooth: float | None = typer.Option(None, "--smooth", help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none)."),
+    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape is then shared by all later frames."),
+    share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
+    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). --no-warm-start fits every frame cold."),
+    video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
+    max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many frames."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar with frames per second on stderr."),
+    method: str = MethodOpt,
+    lambda_t: float | None = LambdaOpt,
+    prior: str | None = PriorOpt,
+    lambda_c: float | None = LambdaCOpt,
+    camera: str | None = CameraOpt,
+    focal_length: float | None = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: int | None = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    min_score: float | None = MinScoreOpt,
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Fit every frame of videos; write a per-frame table and an overlay video."""
+    from candidefit.model.wfm.lookup import load_model
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import check_output_dir, output_names, track_video
+    from candidefit.util.signals import Interrupted
+
+    if max_frames is not None and max_frames < 1:
+        raise InputError(f"--max-frames must be at least 1, got {max_frames}")
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    m = load_model(model)
+    check_output_dir(output)
+    detector = DlibDetector(upsample=upsample, cnn=cnn)
+    summaries, n_ok, n_failed = [], 0, 0
+    names = output_names([Path(v).stem for v in videos])
+    for video, (name, note) in zip(videos, names):  # one iteration per video
+        entry: dict = {"video": str(video)}
+        try:
+            if note is not None:
+                _warning(f"{video}: {note}")
+                entry["notes"] = [note]
+            counts: Counter = Counter()
+            res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
+                              share_shape=share_shape, warm_start=warm_start, smooth=smooth, write_video=video_out,
+                              progress=progress and not json_out, max_frames=max_frames, min_score=min_score,
+                              name=name, on_frame=lambda _k, face, c=counts: _count_warnings(c, face))
+            entry.update(res.summary())
+            if counts:
+                _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
+                         + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
+            for w in res.warnings:
+                _warning(w)
+            if not res.complete:
+                written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
+                stderr_line(_printable(f"{video}: interrupted after {res.n_frames} frames; "
+                                       + (f"wrote {', '.join(written)} (complete: false)" if written
+                                          else "nothing written")))
+                raise Interrupted(res.interrupted)
+            if res.n_found == 0:
+                raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
+            n_ok += 1
+            if not json_out:
+                _echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
+                      + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else []),
+                                   res.files["json"]]))
+        except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
+            n_failed += 1
+            _error(_input_error(video, exc))
+            entry["error"] = str(exc)
+        summaries.append(entry)
+    if json_out:
+        _print_json(summaries[0] if len(summaries) == 1 else {"videos": summaries})
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)
+
+
+def find_demo_images() -> Path:
+    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
+    beside the checkout (or beside the current folder).
+
+    Raises
+    ------
+    InputError
+        If none holds the demo photos.
+    """
+    candidates = []
+    if os.environ.get("CANDIDEFIT_SHARED"):
+        candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
+    from candidefit.util.paths import shared_dir
+
+    candidates += [shared_dir() / "images",
+                   Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    for c in candidates:
+        if any((c / n).is_file() for n in DEMO_IMAGES):
+            return c
+    raise InputError("demo photos not found; looked in " + ", ".join(str(c) for c in candidates)
+                     + " (set CANDIDEFIT_SHARED or use --images DIR)")
+
+
+@_interruptible()
+def demo(
+    output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
+    images_dir: Path | None = typer.Option(None, "--images", help="Folder of the demo photos (default ../shared/images)."),
+    method: str = MethodOpt,
+    camera: str | None = CameraOpt,
+    max_pixels: int | None = MaxPixelsOpt,
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
+    from candidefit.model.wfm.lookup import load_model
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import check_output_dir, fit_image, write_outputs
+
+    folder = images_dir if images_dir is not None else find_demo_images()
+    names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
+    if not names:
+        raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
+    options = _options({"method": method, "camera": camera})
+    max_px = _max_pixels(max_pixels)
+    m = load_model(model)
+    check_output_dir(output)
+    detector = DlibDetector()
+    rows, entries, n_ok, n_failed = [], [], 0, 0
+    for name in names:  # four photos
+        path = folder / name
+        try:
+            t = time.perf_counter()
+            res = fit_image(path, detector, model=m, options=options, max_pixels=max_px)  # the default pick
+            if not res.faces:
+                raise InputError("no face found", path)
+            _check_faces(path, res.faces)
+            entry = write_outputs(res, output, model=m)
+            r = res.faces[0].result
+            rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,
+                         time.perf_counter() - t))
+            entries.append(entry)
+            n_ok += 1
+        except Exception as exc:  # noqa: BLE001 - reported against this photo; the others go on
+            n_failed += 1
+            _error(_input_error(path, exc))
+            entries.append({"image": str(path), "faces": [], "error": str(exc)})
+    if json_out:
+        _print_json({"output": str(output), "images": entries})
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=_printable(f"candidefit demo ({options.method}) -> {output}"))
+        for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
+            table.add_column(col, justify="left" if col == "image" else "right")
+        for name, n, p, rmse, ef, dt in rows:
+            ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
+            table.add_row(name, str(n), ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
+        Console().print(table)
+        _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
+    code = _exit_status(n_ok, n_failed)
+    if code:
+        raise typer.Exit(code)

@@ -1,0 +1,520 @@
+"""Consistency measures from the structure of MUCT: one person, five cameras, mirrored copies.
+
+MUCT has no ground-truth parameters, but its structure says what a good estimator must give:
+
+identity consistency
+    A person's shape does not change between sessions and cameras: per shape unit, the
+    intraclass correlation ``ICC = σ_b² / (σ_b² + σ_w²)`` over subjects (one-way random
+    effects, ANOVA estimates; :func:`intraclass_correlation`), and the mean within-subject
+    spread relative to the spread across subjects, ``σ_w / σ_b``.
+rig consistency
+    The five cameras are a fixed rig: per subject and session, the yaw (and pitch) difference
+    between camera ``a`` and each other camera is the same for everyone; its standard deviation
+    across subjects (per camera pair) measures how consistently the pose is estimated.
+mirror consistency
+    The mirrored image must give the mirrored fit: yaw and roll negated, pitch equal, left and
+    right units swapped (:func:`mirror_unit_pairs`), the rest equal.
+
+The inputs are per-fit rows (:class:`FitParams`) of :func:`candidefit.evaluation.protocol.run_evaluation`
+on MUCT faces; every function returns plain data for the JSON summary.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "head_pose",
+    "UnitMirror",
+    "FitParams",
+    "vertex_mirror_map",
+    "mirror_unit_pairs",
+    "mirror_parameters",
+    "side_key",
+    "intraclass_correlation",
+    "identity_consistency",
+    "rig_consistency",
+    "mirror_consistency",
+]
+
+_FLIP_X = np.array([-1.0, 1.0, 1.0])
+
+
+# ------------------------------------------------------------------------------------------
+# Head pose of a fit
+# ------------------------------------------------------------------------------------------
+
+def head_pose(result) -> tuple[float, float, float]:
+    """``(yaw, pitch, roll)`` in degrees of :attr:`FitResult.pose_camera`, computed fast.
+
+    The same pose as ``result.pose_dict()`` (the pinhole camera with focal length
+    ``max(w, h)`` and the principal point at the image centre fitted to the fitted model points
+    and the feature points), found with OpenCV's ``solvePnP`` (EPnP, then Levenberg-Marquardt)
+    when OpenCV is installed: about 1 ms instead of tens, and within 0.01° of it on MUCT fits
+    (tests/test_consistency.py). When that pose puts a fitted model point behind the camera
+    (a wildly deformed fit, e.g. a folded A-WP mesh, for which ``pose_dict`` finds no pose or
+    an absurd one) the result is NaN: no pose. Without OpenCV, ``result.pose_dict()`` itself.
+
+    Parameters
+    ----------
+    result : FitResult
+        With ``image_size`` set.
+
+    Returns
+    -------
+    (float, float, float)
+        NaN when the fit has no pose.
+    """
+    from candidefit.geometry.rotations import euler_from_axis_angle
+
+    nan = (float("nan"),) * 3
+    X, x = result.model_points, result.landmarks
+    if result.image_size is not None and X is not None and result.focal_length is None:
+        try:
+            import cv2
+        except ImportError:
+            cv2 = None
+        if cv2 is not None:
+            w, h = result.image_size
+            f = float(max(w, h))
+            K = np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+            X = np.ascontiguousarray(X, dtype=np.float64)
+            x = np.ascontiguousarray(x, dtype=np.float64)
+            try:
+                ok, rv, tv = cv2.solvePnP(X, x, K, None, flags=cv2.SOLVEPNP_EPNP)
+                if ok:
+                    ok, rv, tv = cv2.solvePnP(X, x, K, None, rv, tv, useExtrinsicGuess=True,
+                                              flags=cv2.SOLVEPNP_ITERATIVE)
+            except cv2.error:
+                ok = False
+            if ok:
+                from candidefit.geometry.rotations import rotation_matrix
+
+                depth = (X @ rotation_matrix(rv.ravel()).T)[:, 2] + float(tv.ravel()[2])
+                if np.all(depth > 0):
+                    return tuple(float(a) for a in euler_from_axis_angle(rv.ravel()))
+            return nan
+    pose = result.pose_dict()
+    if pose is None:
+        return nan
+    return float(pose["yaw"]), float(pose["pitch"]), float(pose["roll"])
+
+
+# ------------------------------------------------------------------------------------------
+# The model's left/right structure
+# ------------------------------------------------------------------------------------------
+
+def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
+    """The mirror partner of every vertex: the vertex at ``(−x, y, z)``.
+
+    Where several vertices share the mirrored position (CANDIDE-3's closed lips: the upper and
+    lower inner-lip vertices coincide), the partner is the one whose mesh neighbours are the
+    mirror images of the vertex's own neighbours.
+
+    Parameters
+    ----------
+    model : CandideModel
+    tol : float
+        Position tolerance, model units.
+
+    Returns
+    -------
+    ndarray of int, shape (n_vertices,)
+        ``m[i]`` is the partner of vertex ``i`` (``m[i] == i`` on the midline); −1 where no
+        vertex lies at the mirrored position.
+    """
+    v = np.asarray(model.vertices, dtype=float)
+    T = np.asarray(model.triangles)
+    neighbours = [set() for _ in range(len(v))]
+    for a, b, c in T:
+        neighbours[a] |= {b, c}
+        neighbours[b] |= {a, c}
+        neighbours[c] |= {a, b}
+    out = np.full(len(v), -1, dtype=np.int64)
+    for i in range(len(v)):
+        cand = np.flatnonzero(np.all(np.abs(v - v[i] * _FLIP_X) <= tol, axis=1))
+        if cand.size == 0:
+            continue
+        if cand.size == 1:
+            out[i] = cand[0]
+            continue
+        mirrored = v[sorted(neighbours[i])] * _FLIP_X if neighbours[i] else np.zeros((0, 3))
+
+        def overlap(j):
+            own = v[sorted(neighbours[j])] if neighbours[j] else np.zeros((0, 3))
+            if not len(own) or not len(mirrored):
+                return 0
+            d = np.abs(mirrored[:, None, :] - own[None, :, :]).max(axis=2)
+            return int(np.sum(d.min(axis=1) <= tol))
+
+        scores = [overlap(j) for j in cand]
+        best = int(np.argmax(scores))
+        # prefer the vertex itself when it ties (a midline duplicate maps to itself)
+        if i in cand and scores[list(cand).index(i)] == scores[best]:
+            out[i] = i
+        else:
+            out[i] = cand[best]
+    return out
+
+
+@dataclass(frozen=True)
+class UnitMirror:
+    """How the mirror image acts on the parameters: ``p′[partner[j]] = sign[j]·p[j]``.
+
+    Attributes
+    ----------
+    shape_partner, animation_partner : tuple of int
+        The unit each unit becomes (itself for symmetric units).
+    shape_sign, animation_sign : tuple of float
+        +1, or −1 for a unit whose mirror is its negative (e.g. a sideways jaw shift).
+    animation_pairs, shape_pairs : tuple of (str, str)
+        The left/right pairs by name, for reading.
+    """
+
+    shape_partner: tuple[int, ...]
+    shape_sign: tuple[float, ...]
+    animation_partner: tuple[int, ...]
+    animation_sign: tuple[float, ...]
+    shape_pairs: tuple[tuple[str, str], ...]
+    animation_pairs: tuple[tuple[str, str], ...]
+
+    def to_dict(self) -> dict:
+        return {"shape_pairs": [list(p) for p in self.shape_pairs],
+                "animation_pairs": [list(p) for p in self.animation_pairs],
+                "negated_shape_units": [j for j, s in enumerate(self.shape_sign) if s < 0],
+                "negated_animation_units": [j for j, s in enumerate(self.animation_sign) if s < 0]}
+
+
+_SIDE = re.compile(r"(?<![a-z])(l|r|lm|rm|left|right)(?![a-z])", re.IGNORECASE)
+_SWAP = {"l": "r", "r": "l", "lm": "rm", "rm": "lm", "left": "right", "right": "left"}
+_UNIT_ID = re.compile(r"^(FAP\s*\d+|AUV\d+)\s+")
+
+
+def _swap_sides(name: str) -> str:
+    """``name`` with left and right exchanged (``raise_l_i_eyebrow`` -> ``raise_r_i_eyebrow``,
+    ``lower_t_lip_lm`` -> ``lower_t_lip_rm``)."""
+    def rep(m):
+        w = m.group(1)
+        s = _SWAP[w.lower()]
+        return s.upper() if w.isupper() else s
+    return _SIDE.sub(rep, name.replace("_", " _ ")).replace(" _ ", "_")
+
+
+def side_key(name: str) -> str:
+    """A unit's name without its id (``FAP 6``, ``AUV3``): what its mirror partner's name
+    becomes under :func:`_swap_sides` (the FAP numbers of a left/right pair differ)."""
+    return _UNIT_ID.sub("", name)
+
+
+def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol: float):
+    """Partner and sign of every unit: the unit whose displacement field equals the mirror of
+    its own (``D′[m(i)] = F·D[i]``), up to sign; units that move nothing pair by name."""
+    n_v = vmap.size
+    D = np.asarray(units, dtype=float).reshape(n_v, 3, -1)
+    K = D.shape[2]
+    valid = vmap >= 0
+    M = np.zeros_like(D)
+    M[vmap[valid]] = D[valid] * _FLIP_X[None, :, None]
+    scale = np.abs(D).reshape(-1, K).max(axis=0)
+    flat_d = D.reshape(-1, K)
+    flat_m = M.reshape(-1, K)
+    partner, sign = [], []
+    by_name = {side_key(n): j for j, n in enumerate(names)}
+    for j in range(K):
+        if scale[j] == 0:  # moves no vertex: by name, else itself
+            partner.append(by_name.get(_swap_sides(side_key(names[j])), j))
+            sign.append(1.0)
+            continue
+        err_p = np.abs(flat_d - flat_m[:, j:j + 1]).max(axis=0) / scale[j]
+        err_n = np.abs(flat_d + flat_m[:, j:j + 1]).max(axis=0) / scale[j]
+        k_p, k_n = int(np.argmin(err_p)), int(np.argmin(err_n))
+        if err_p[k_p] <= rtol and err_p[k_p] <= err_n[k_n]:
+            partner.append(k_p)
+            sign.append(1.0)
+        elif err_n[k_n] <= rtol:
+            partner.append(k_n)
+            sign.append(-1.0)
+        else:
+            partner.append(-1)
+            sign.append(0.0)
+    return partner, sign
+
+
+def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
+    """The left/right pairing of the shape and animation units, from the model's vertices.
+
+    For each unit the mirrored displacement field (vertex ``i``'s displacement, x negated, put
+    at vertex ``m(i)`` of :func:`vertex_mirror_map`) is compared with every unit's field: the
+    one it equals (or equals negated) is its partner. A unit that moves no vertex (CANDIDE-3's
+    eyeball and pupil FAPs) is paired by name (``_l_`` <-> ``_r_``, ``left`` <-> ``right``).
+
+    Parameters
+    ----------
+    model : CandideModel
+    rtol : float
+        Largest difference of the fields, relative to the unit's largest displacement.
+
+    Returns
+    -------
+    UnitMirror
+
+    Raises
+    ------
+    ValueError
+        If a unit has no mirror partner (the model is not left-right symmetric).
+    """
+    vmap = vertex_mirror_map(model)
+    out = {}
+    for what, units, names in (("shape", model.S, model.shape_unit_names),
+                               ("animation", model.A, model.animation_unit_names)):
+        partner, sign = _match_units(units, vmap, names, rtol)
+        lost = [names[j] for j, k in enumerate(partner) if k < 0]
+        if lost:
+            raise ValueError(f"{what} unit(s) without a mirror partner: {', '.join(lost)}")
+        out[what] = (tuple(partner), tuple(sign),
+                     tuple((names[j], names[k]) for j, k in enumerate(partner) if j < k))
+    return UnitMirror(out["shape"][0], out["shape"][1], out["animation"][0], out["animation"][1],
+                      out["shape"][2], out["animation"][2])
+
+
+def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters of the mirror image: ``p′[partner[j]] = sign[j]·p[j]``.
+
+    Parameters
+    ----------
+    shape : array_like (K_s,) or (B, K_s)
+    animation : array_like (K_a,) or (B, K_a)
+    mirror : UnitMirror
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Mirrored shape and animation parameters (NaN stays NaN: a unit not estimated).
+    """
+    out = []
+    for p, partner, sign in ((shape, mirror.shape_partner, mirror.shape_sign),
+                             (animation, mirror.animation_partner, mirror.animation_sign)):
+        p = np.asarray(p, dtype=float)
+        q = np.empty_like(p)
+        q[..., list(partner)] = p * np.asarray(sign)
+        out.append(q)
+    return out[0], out[1]
+
+
+# ------------------------------------------------------------------------------------------
+# Per-fit parameters
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FitParams:
+    """What the consistency measures need of one fit of one MUCT face.
+
+    ``shape``/``animation`` are NaN for units the fit did not estimate; ``yaw``, ``pitch``,
+    ``roll`` (degrees) NaN when the fit gave no pose.
+    """
+
+    variant: str
+    subject: int
+    session: str
+    camera: str
+    mirrored: bool
+    yaw: float
+    pitch: float
+    roll: float
+    shape: tuple[float, ...]
+    animation: tuple[float, ...]
+
+
+# ------------------------------------------------------------------------------------------
+# Identity
+# ------------------------------------------------------------------------------------------
+
+def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
+    """One-way random-effects intraclass correlation ICC(1) and ``σ_w/σ_b``.
+
+    ANOVA estimates with unequal group sizes: ``σ_w² = MS_w``,
+    ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N − Σn_g²/N)/(G − 1)``;
+    ``ICC = σ_b²/(σ_b² + σ_w²)``.
+
+    Parameters
+    ----------
+    values : array_like (N,)
+        Finite values (NaN ones are dropped).
+    groups : array_like (N,)
+        The group (subject) of each value.
+
+    Returns
+    -------
+    icc : float or None
+        None with fewer than 2 groups of 2 or more values, or no variance at all.
+    within_over_between : float or None
+        ``σ_w/σ_b`` (inf when ``σ_b = 0`` and ``σ_w > 0``); None as ``icc``.
+    """
+    x = np.asarray(values, dtype=float)
+    g = np.asarray(groups)
+    ok = np.isfinite(x)
+    x, g = x[ok], g[ok]
+    labels, inv, counts = np.unique(g, return_inverse=True, return_counts=True)
+    keep = counts[inv] >= 2  # a subject seen once says nothing about the within spread
+    x, inv = x[keep], inv[keep]
+    labels, inv, counts = np.unique(inv, return_inverse=True, return_counts=True)
+    G, N = labels.size, x.size
+    if G < 2:
+        return None, None
+    means = np.bincount(inv, weights=x) / counts
+    grand = x.mean()
+    ss_w = float(np.sum((x - means[inv]) ** 2))
+    ss_b = float(np.sum(counts * (means - grand) ** 2))
+    ms_w = ss_w / (N - G)
+    ms_b = ss_b / (G - 1)
+    n0 = (N - np.sum(counts ** 2) / N) / (G - 1)
+    var_b = max(0.0, (ms_b - ms_w) / n0)
+    var_w = ms_w
+    if var_b + var_w <= 1e-300:
+        return None, None
+    icc = var_b / (var_b + var_w)
+    ratio = float(np.sqrt(var_w / var_b)) if var_b > 0 else float("inf")
+    return float(icc), ratio
+
+
+def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
+                         mirror: UnitMirror | None = None) -> dict:
+    """Per shape unit, the ICC over subjects and ``σ_w/σ_b`` (:func:`intraclass_correlation`).
+
+    Every face of a subject counts (all sessions and cameras); a mirrored face's shape is
+    mirrored back first (:func:`mirror_parameters`; of CANDIDE-3's shape units only "Eyes
+    vertical difference" changes: its sign) when ``mirror`` is given.
+
+    Returns
+    -------
+    dict
+        ``icc_mean`` (over the units with an ICC), ``within_over_between_median``, ``units``
+        ({name: {"icc", "within_over_between", "faces"}}), ``subjects``.
+    """
+    if not rows:
+        return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
+    S = np.array([r.shape for r in rows], dtype=float)
+    if mirror is not None:
+        flip = np.array([r.mirrored for r in rows])
+        if flip.any():
+            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))),
+                                        mirror)[0]
+    subj = np.array([r.subject for r in rows])
+    units = {}
+    for j, name in enumerate(shape_names):
+        icc, ratio = intraclass_correlation(S[:, j], subj)
+        if icc is None:
+            continue
+        units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
+    iccs = [u["icc"] for u in units.values()]
+    ratios = [u["within_over_between"] for u in units.values()]
+    return {"icc_mean": float(np.mean(iccs)) if iccs else None,
+            "within_over_between_median": float(np.median(ratios)) if ratios else None,
+            "units": units, "subjects": int(np.unique(subj).size)}
+
+
+# ------------------------------------------------------------------------------------------
+# Rig
+# ------------------------------------------------------------------------------------------
+
+def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
+    """Per camera pair (``a``-``b`` … ``a``-``e``): the yaw and pitch difference between camera
+    ``reference`` and the other camera over the (subject, session) shots of the non-mirrored
+    faces, and its standard deviation across shots (ddof 1).
+
+    Returns
+    -------
+    dict
+        ``yaw_sd_deg`` (mean over the camera pairs with an SD), ``pitch_sd_deg``, and ``pairs``:
+        {"a-b": {"shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
+        "pitch_diff_sd_deg"}, ...}.
+    """
+    shots: dict[tuple, dict[str, FitParams]] = {}
+    for r in rows:
+        if not r.mirrored:
+            shots.setdefault((r.subject, r.session), {})[r.camera] = r
+    cams = sorted({c for s in shots.values() for c in s} - {reference})
+    pairs = {}
+    for c in cams:
+        dy, dp = [], []
+        for s in shots.values():
+            if reference in s and c in s:
+                dy.append(s[c].yaw - s[reference].yaw)
+                dp.append(s[c].pitch - s[reference].pitch)
+        dy, dp = np.array(dy, float), np.array(dp, float)
+        dy, dp = dy[np.isfinite(dy)], dp[np.isfinite(dp)]
+        pairs[f"{reference}-{c}"] = {
+            "shots": int(dy.size),
+            "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
+            "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
+            "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
+            "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None,
+        }
+    ys = [p["yaw_diff_sd_deg"] for p in pairs.values() if p["yaw_diff_sd_deg"] is not None]
+    ps = [p["pitch_diff_sd_deg"] for p in pairs.values() if p["pitch_diff_sd_deg"] is not None]
+    return {"yaw_sd_deg": float(np.mean(ys)) if ys else None,
+            "pitch_sd_deg": float(np.mean(ps)) if ps else None, "pairs": pairs}
+
+
+# ------------------------------------------------------------------------------------------
+# Mirror
+# ------------------------------------------------------------------------------------------
+
+def _median(x):
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else None
+
+
+def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None,
+                       d_animation=None) -> dict:
+    """How far the fit of a mirrored face is from the mirrored fit of the face.
+
+    Per (subject, session, camera) with both copies: ``|yaw + yaw′|``, ``|roll + roll′|``,
+    ``|pitch − pitch′|`` (degrees), and the RMS over the units estimated in both of
+    ``(mirror(p) − p′)·d_j`` (``d_j``: the unit's largest vertex displacement, so model units;
+    1 if not given), for the shape and the animation parameters.
+
+    Returns
+    -------
+    dict
+        ``faces`` (pairs compared), ``yaw_deg_median``, ``yaw_deg_p90``, ``roll_deg_median``,
+        ``pitch_deg_median``, ``shape_rms_median``, ``animation_rms_median``.
+    """
+    by: dict[tuple, dict[bool, FitParams]] = {}
+    for r in rows:
+        by.setdefault((r.subject, r.session, r.camera), {})[r.mirrored] = r
+    both = [(d[False], d[True]) for d in by.values() if False in d and True in d]
+    if not both:
+        return {"faces": 0, "yaw_deg_median": None, "yaw_deg_p90": None, "roll_deg_median": None,
+                "pitch_deg_median": None, "shape_rms_median": None, "animation_rms_median": None}
+    yaw = np.array([abs(a.yaw + b.yaw) for a, b in both])
+    roll = np.array([abs(a.roll + b.roll) for a, b in both])
+    pitch = np.array([abs(a.pitch - b.pitch) for a, b in both])
+    S0 = np.array([a.shape for a, _ in both], float)
+    A0 = np.array([a.animation for a, _ in both], float)
+    S1 = np.array([b.shape for _, b in both], float)
+    A1 = np.array([b.animation for _, b in both], float)
+    Sm, Am = mirror_parameters(S0, A0, mirror)
+    ds = np.ones(S0.shape[1]) if d_shape is None else np.asarray(d_shape, float)
+    da = np.ones(A0.shape[1]) if d_animation is None else np.asarray(d_animation, float)
+
+    def rms(P, Q, d):
+        e = (P - Q) * d
+        n = np.sum(np.isfinite(e), axis=1)
+        s = np.nansum(e * e, axis=1)
+        return np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
+
+    finite_yaw = yaw[np.isfinite(yaw)]
+    return {"faces": len(both),
+            "yaw_deg_median": _median(yaw),
+            "yaw_deg_p90": float(np.percentile(finite_yaw, 90)) if finite_yaw.size else None,
+            "yaw_within_1deg_fraction": float(np.mean(finite_yaw <= 1.0)) if finite_yaw.size else None,
+            "roll_deg_median": _median(roll),
+            "pitch_deg_median": _median(pitch),
+            "shape_rms_median": _median(rms(Sm, S1, ds)),
+            "animation_rms_median": _median(rms(Am, A1, da))}

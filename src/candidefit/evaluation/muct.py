@@ -1,0 +1,282 @@
+"""The summary of ``candidefit evaluate --data muct``: the paper's protocol side by side with
+the paper, every face, every camera, distributions, consistency and the issue's targets.
+
+:func:`summarise_muct` turns the records of :func:`candidefit.evaluation.protocol.run_evaluation` on
+MUCT faces into the JSON object of ``--json`` (docs/evaluation.md, "MUCT").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from candidefit.evaluation.protocol.consistency import (
+    FitParams,
+    identity_consistency,
+    mirror_consistency,
+    mirror_unit_pairs,
+    rig_consistency,
+)
+from candidefit.io.muct import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, parse_muct_name
+
+__all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
+
+#: The paper's MUCT figures (Grasshof et al. 2015, Sec. 4): 104 frontal faces, 49 points.
+PAPER_MUCT = {
+    "faces": 104,
+    "points": 49,
+    "estimable_animation_units": 38,
+    "animation_units": 65,
+    "estimable_shape_units": 12,
+    "shape_units": 14,
+    "mse_px2": {"A6-WP": 98.95, "DLT-S-lambda": 9.42},
+    "e_flip_mean": {"A6-WP": 19.68, "DLT-S-lambda": 1.05},
+}
+#: The issue's targets for the default estimator on MUCT.
+TARGETS = {
+    "fold_free_all": 0.995,
+    "fold_free_camera": 0.995,
+    "fold_free_frontal": 1.0,
+    "mse_frontal_vs_dlt": 2.0,
+    "mse_below_a6_wp_faces": 0.95,
+    "mirror_yaw_deg_median": 1.0,
+    "seconds_5000_faces_9_variants_jobs2": 300.0,
+}
+DEFAULT_VARIANT = "DLT-S-lambda"
+WORST_FACES = 5
+
+
+def _mode(values):
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return None
+    u, c = np.unique(vals, return_counts=True)
+    return int(u[np.argmax(c)])
+
+
+def _f(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def variant_stats(recs: Sequence) -> dict:
+    """MSE and ``e_flip`` of one variant's records: mean, median, 90th percentile, the fraction
+    of faces folded, the worst faces by name, the estimated units (the most frequent count: a
+    face with unavailable points can estimate fewer)."""
+    ok = [r for r in recs if r.ok]
+    mse = np.array([r.mse_px2 for r in ok], float)
+    flips = np.array([r.e_flip for r in ok], float)
+    worst = sorted(ok, key=lambda r: (-r.mse_px2, r.face_name))[:WORST_FACES]
+    most_folded = sorted((r for r in ok if r.e_flip > 0), key=lambda r: (-r.e_flip, -r.mse_px2, r.face_name))
+    return {
+        "faces": len(recs),
+        "failed": len(recs) - len(ok),
+        "errors": sorted({r.error for r in recs if not r.ok}),
+        "mse_px2": _f(mse.mean()) if mse.size else None,
+        "mse_px2_median": _f(np.median(mse)) if mse.size else None,
+        "mse_px2_p90": _f(np.percentile(mse, 90)) if mse.size else None,
+        "e_flip_mean": _f(flips.mean()) if flips.size else None,
+        "e_flip_median": _f(np.median(flips)) if flips.size else None,
+        "e_flip_p90": _f(np.percentile(flips, 90)) if flips.size else None,
+        "e_flip_max": int(flips.max()) if flips.size else None,
+        "e_flip_trial_fraction": _f(np.mean(flips > 0)) if flips.size else None,
+        "fold_free_fraction": _f(np.mean(flips == 0)) if flips.size else None,
+        "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
+        "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}
+                              for r in most_folded[:WORST_FACES]],
+        "estimated_animation_units": _mode([r.estimated_animation_units for r in ok]),
+        "estimated_shape_units": _mode([r.estimated_shape_units for r in ok]),
+        "no_pose": int(sum(r.yaw is not None and not np.isfinite(r.yaw) for r in ok)),
+        "time_ms_median": _f(np.median([r.time_ms for r in ok])) if ok else None,
+        "converged_fraction": _f(np.mean([bool(r.converged) for r in ok])) if ok else None,
+    }
+
+
+def fit_params(records: Sequence) -> list[FitParams]:
+    """The consistency rows of the successful records (names parsed)."""
+    out = []
+    for r in records:
+        if not r.ok or r.shape is None:
+            continue
+        n = parse_muct_name(r.face_name)
+        out.append(FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored,
+                             float(r.yaw), float(r.pitch), float(r.roll), r.shape, r.animation))
+    return out
+
+
+def _by_variant(records, variants):
+    return {v: [r for r in records if r.variant == v] for v in variants}
+
+
+def _block(records, variants) -> dict:
+    per = _by_variant(records, variants)
+    return {"faces": len({r.face for r in records}), "variants": {v: variant_stats(per[v]) for v in variants}}
+
+
+def _pct_lower(a, b):
+    return None if a is None or b is None or a == 0 else 100.0 * (a - b) / a
+
+
+def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> dict:
+    """The 104-face table: ours (mean MSE, mean e_flip, AU/SU per variant) beside the paper's."""
+    recs = [r for r in records if r.face_name in protocol]
+    block = _block(recs, variants)
+    table = {}
+    for v, s in block["variants"].items():
+        table[v] = {"mse_px2": s["mse_px2"], "mse_px2_median": s["mse_px2_median"],
+                    "e_flip_mean": s["e_flip_mean"], "e_flip_trial_fraction": s["e_flip_trial_fraction"],
+                    "estimated_animation_units": s["estimated_animation_units"],
+                    "estimated_shape_units": s["estimated_shape_units"], "failed": s["failed"],
+                    "paper_mse_px2": PAPER_MUCT["mse_px2"].get(v),
+                    "paper_e_flip_mean": PAPER_MUCT["e_flip_mean"].get(v)}
+    out = {"faces": block["faces"], "face_names": sorted({r.face_name for r in recs}), "selection": (
+        f"the first {PAPER_PROTOCOL_FACES} subjects by number with a camera-a, not mirrored face with all "
+        "68 points available; of each, the face of its first session letter"),
+        "variants": table, "estimable": estimable, "paper": PAPER_MUCT}
+    a, b = block["variants"].get("A6-WP"), block["variants"].get(DEFAULT_VARIANT)
+    if a and b:
+        out["reduction"] = {
+            "mse_px2": [a["mse_px2"], b["mse_px2"]],
+            "mse_reduction_pct": _pct_lower(a["mse_px2"], b["mse_px2"]),
+            "e_flip_mean": [a["e_flip_mean"], b["e_flip_mean"]],
+            "e_flip_reduction_pct": _pct_lower(a["e_flip_mean"], b["e_flip_mean"]),
+            "paper_mse_reduction_pct": _pct_lower(98.95, 9.42),
+            "paper_e_flip_reduction_pct": _pct_lower(19.68, 1.05)}
+    return out
+
+
+def _per_face(records, variant):
+    return {r.face_name: r for r in records if r.variant == variant and r.ok}
+
+
+def _targets(summary: dict, records) -> dict:
+    """Each target of the issue: the figure, the bound, met or not (None: not measurable here)."""
+    out = {}
+    v = summary["variants"].get(DEFAULT_VARIANT)
+    if v is None:
+        return out
+
+    def target(name, value, bound, met):
+        out[name] = {"value": value, "bound": bound, "met": None if value is None else bool(met)}
+
+    ff = v["fold_free_fraction"]
+    target("fold_free_all", ff, TARGETS["fold_free_all"], ff is not None and ff >= TARGETS["fold_free_all"])
+    cams = {c: b["variants"][DEFAULT_VARIANT]["fold_free_fraction"] for c, b in summary["cameras"].items()}
+    worst = min((x for x in cams.values() if x is not None), default=None)
+    target("fold_free_every_camera", worst, TARGETS["fold_free_camera"],
+           worst is not None and worst >= TARGETS["fold_free_camera"])
+    out["fold_free_every_camera"]["per_camera"] = cams
+    fr = summary["frontal"]["variants"].get(DEFAULT_VARIANT, {}) if summary["frontal"]["faces"] else {}
+    ffr = fr.get("fold_free_fraction")
+    target("fold_free_frontal", ffr, TARGETS["fold_free_frontal"], ffr is not None and ffr >= 1.0)
+    dlt = summary["frontal"]["variants"].get("DLT", {}) if summary["frontal"]["faces"] else {}
+    ratio = (fr["mse_px2"] / dlt["mse_px2"]) if fr.get("mse_px2") and dlt.get("mse_px2") else None
+    target("mse_frontal_vs_dlt", ratio, TARGETS["mse_frontal_vs_dlt"],
+           ratio is not None and ratio <= TARGETS["mse_frontal_vs_dlt"])
+    a, b = _per_face(records, "A6-WP"), _per_face(records, DEFAULT_VARIANT)
+    both = [n for n in b if n in a]
+    frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
+    target("mse_below_a6_wp_faces", frac, TARGETS["mse_below_a6_wp_faces"],
+           frac is not None and frac >= TARGETS["mse_below_a6_wp_faces"])
+    icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
+    met = (icc[DEFAULT_VARIANT] is not None and all(icc[k] is not None and icc[DEFAULT_VARIANT] > icc[k]
+                                                    for k in ("A6-WP", "DLT")))
+    out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT",
+                                               "met": None if icc[DEFAULT_VARIANT] is None or icc["A6-WP"] is None
+                                               or icc["DLT"] is None else met}
+    my = v.get("mirror_yaw_deg_median")
+    target("mirror_yaw_deg_median", my, TARGETS["mirror_yaw_deg_median"],
+           my is not None and my <= TARGETS["mirror_yaw_deg_median"])
+    full = summary["faces"] >= 5000 and len(summary["variants"]) >= 9 and summary["jobs"] == 2
+    t = summary.get("wall_time_s")
+    out["time_5000_faces_9_variants_jobs2"] = {
+        "value": t, "bound": TARGETS["seconds_5000_faces_9_variants_jobs2"],
+        "met": None if not full or t is None else bool(t < TARGETS["seconds_5000_faces_9_variants_jobs2"])}
+    return out
+
+
+def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
+    """The JSON object of ``candidefit evaluate --data muct``.
+
+    Parameters
+    ----------
+    records : sequence of FitRecord
+        With the pose and parameters (``with_params``).
+    config : EvaluationConfig
+    model : CandideModel
+    info : dict
+        ``path``, ``skipped`` (warning lines), ``protocol`` (names of the paper-protocol faces
+        among those run), ``rows``.
+
+    Returns
+    -------
+    dict
+        ``faces``, ``skipped``, ``variants`` (per variant: the distribution and the
+        consistency keys ``identity_icc``, ``rig_yaw_sd_deg``, ``mirror_yaw_deg_median``, ...),
+        ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
+    """
+    from candidefit.evaluation.protocol.protocol import estimable_counts
+    from candidefit.evaluation.protocol.synthetic import max_displacement
+
+    variants = list(config.variants)
+    block = _block(records, variants)
+    names = {r.face_name: parse_muct_name(r.face_name) for r in records}
+    frontal_names = {n for n, i in names.items() if i.camera == "a" and not i.mirrored}
+    cameras = {}
+    for c in MUCT_CAMERAS:
+        recs = [r for r in records if names[r.face_name].camera == c]
+        if recs:
+            cameras[c] = _block(recs, variants)
+    mirror = mirror_unit_pairs(model)
+    d_s = max_displacement(model.S, model.n_vertices)
+    d_a = max_displacement(model.A, model.n_vertices)
+    params = fit_params(records)
+    consistency = {}
+    for v in variants:
+        rows = [p for p in params if p.variant == v]
+        ident = identity_consistency(rows, model.shape_unit_names, mirror)
+        rig = rig_consistency(rows)
+        mir = mirror_consistency(rows, mirror, d_s, d_a)
+        consistency[v] = {"identity": ident, "rig": rig, "mirror": mir}
+        s = block["variants"][v]
+        s["identity_icc"] = ident["icc_mean"]
+        s["identity_within_over_between"] = ident["within_over_between_median"]
+        s["rig_yaw_sd_deg"] = rig["yaw_sd_deg"]
+        s["rig_pitch_sd_deg"] = rig["pitch_sd_deg"]
+        s["mirror_yaw_deg_median"] = mir["yaw_deg_median"]
+        s["mirror_roll_deg_median"] = mir["roll_deg_median"]
+        s["mirror_pitch_deg_median"] = mir["pitch_deg_median"]
+        s["mirror_shape_rms_median"] = mir["shape_rms_median"]
+    estimable = estimable_counts(model, schemes=("muct68",), lambda_c=config.lambda_c)["muct68"]
+    frontal = _block([r for r in records if r.face_name in frontal_names], variants)
+    summary = {
+        "data": "muct",
+        "muct": info["path"],
+        "subset": config.subset,
+        "landmarks": "muct68",
+        "lambda_t": config.lambda_t,
+        "lambda_c": config.lambda_c,
+        "jobs": config.jobs,
+        "config": config.to_dict(),
+        "faces": block["faces"],
+        "rows": info["rows"],
+        "skipped": len(info["skipped"]),
+        "skipped_rows": list(info["skipped"]),
+        "fits": len(records),
+        "failed": int(sum(not r.ok for r in records)),
+        "variants": block["variants"],
+        "paper_protocol": _paper_protocol(records, variants, set(info["protocol"]), estimable),
+        "frontal": frontal,
+        "cameras": cameras,
+        "consistency": consistency,
+        "mirror_units": mirror.to_dict(),
+        "estimable": {"muct68": estimable},
+    }
+    return summary
+
+
+def add_targets(summary: dict, records) -> dict:
+    """Add ``targets`` (each of the issue's targets for DLT-S-λ: value, bound, met) once
+    ``wall_time_s`` is known; returns ``summary``."""
+    summary["targets"] = _targets(summary, records)
+    return summary

@@ -1,0 +1,414 @@
+"""The prior study (issue #9, item 4): which topology prior, at which weight, as the default.
+
+Every prior of :data:`candidefit.fit.prior.PRIORS` is run over a ``λ_t`` sweep with the proposed
+procedure (DLT-S-λ) on three sets of faces, next to the references A6-WP and DLT (no prior):
+
+- ``frontal``: the paper's protocol on MUCT (:func:`candidefit.io.muct.paper_protocol_faces`,
+  104 frontal faces, one per subject);
+- ``cameras``: every face (all five cameras, originals and mirrored copies) of every
+  ``subject_step``-th MUCT subject, for the fold-free fraction over all view points and the
+  identity consistency;
+- ``synthetic``: seeded synthetic faces with ground truth (:mod:`candidefit.evaluation.synthetic`, default
+  ranges, jaw points on the silhouette, fitted with the dynamic contour), for ``vertex_mse``.
+
+Measures per configuration (mean over the faces unless said):
+
+``frontal_mse``
+    the paper's MSE (px²) on the frontal faces; ``frontal_below_a6_wp``: the fraction of them
+    on which it is lower than A6-WP's;
+``fold_free``
+    fraction of faces with ``e_flip = 0`` (frontal, cameras, synthetic);
+``identity_spread``, ``identity_icc``
+    :func:`identity_spread` and :func:`identity_icc` over the ``cameras`` faces (mirrored
+    faces' shapes mapped back): how much a subject's 14 shape parameters vary across its
+    images, relative to how much they vary across subjects (spread: lower is more consistent;
+    ICC: higher is);
+``vertex_mse``
+    the synthetic 3D error (model units², after similarity alignment, as in
+    :mod:`candidefit.evaluation.protocol`).
+
+:func:`write_prior_study` writes ``prior_study.json``, ``prior_study.md`` (the table) and
+``prior_pareto.png`` (with matplotlib: frontal MSE against the fold-free fraction and against
+``vertex_mse``, one line per prior over its ``λ_t`` sweep).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.evaluation.protocol.synthetic import (
+    SyntheticConfig,
+    face_seeds,
+    generate_face,
+    max_displacement,
+)
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.result import _clean
+from candidefit.fit.schemes import get_scheme, muct68
+from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.wfm.lookup import load_model
+from candidefit.util.atomic import atomic_write_text
+
+__all__ = [
+    "StudyConfig",
+    "PRIOR_SWEEPS",
+    "CONTINUATIONS",
+    "REFERENCES",
+    "study_configs",
+    "identity_spread",
+    "identity_icc",
+    "run_prior_study",
+    "study_table",
+    "write_prior_study",
+]
+
+#: The λ_t sweep of each prior (FitOptions.prior, λ_t values).
+PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
+    "normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
+    "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0),
+    "area-normals": (3.0, 10.0),
+    "turn-hinge": (100.0, 300.0),
+}
+#: λ_t continuations (prior, start λ_t, lambda_floor).
+CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
+#: The reference methods, without a prior.
+REFERENCES = ("A6-WP", "DLT")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """One row of the study: a method, and for DLT-S-λ the prior, its weight and (for the λ_t
+    continuation) the lowest weight ``lambda_floor``."""
+
+    label: str
+    method: str
+    prior: str | None = None
+    lambda_t: float | None = None
+    lambda_floor: float | None = None
+
+    def options(self) -> dict:
+        """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks`."""
+        kw = {"method": self.method}
+        if self.prior is not None:
+            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor)
+        return kw
+
+
+def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[StudyConfig]:
+    """The references, every prior over its λ_t sweep, then the continuations."""
+    sweeps = PRIOR_SWEEPS if sweeps is None else sweeps
+    out = [StudyConfig(m, m) for m in REFERENCES]
+    for prior, lams in sweeps.items():
+        out += [StudyConfig(f"{prior} λ_t={lt:g}", "DLT-S-lambda", prior, float(lt)) for lt in lams]
+    out += [StudyConfig(f"{prior} λ_t={lt:g}→{lf:g}", "DLT-S-lambda", prior, lt, lf) for prior, lt, lf in CONTINUATIONS]
+    return out
+
+
+def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
+    """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))``: the spread of the shape
+    parameters over one subject's images relative to the spread of the subjects' means.
+
+    Parameters
+    ----------
+    shapes : ndarray (F, 14)
+        Fitted shape parameters of F faces.
+    subjects : sequence of length F
+        The subject of each face.
+    scale : ndarray (14,), optional
+        Per-unit scale (e.g. each unit's largest vertex displacement, so that every unit counts
+        in model units).
+
+    Returns
+    -------
+    float
+        0 when every subject's images give the same shape; 1 when they vary as much as the
+        subjects do; NaN with fewer than two subjects.
+    """
+    S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
+    subj = np.asarray(subjects)
+    names = sorted(set(subj.tolist()))
+    if len(names) < 2:
+        return float("nan")
+    within = np.mean([np.sum(S[subj == s].var(axis=0)) for s in names])
+    between = np.sum(np.array([S[subj == s].mean(axis=0) for s in names]).var(axis=0))
+    return float(math.sqrt(within / between)) if between > 0 else float("nan")
+
+
+def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
+    """Mean over the shape units of the intraclass correlation ``σ_b²/(σ_b² + σ_w²)`` (σ_b²:
+    variance of the subjects' mean parameter, σ_w²: mean variance within a subject); 1 when
+    every subject's images agree, 0 when the images say nothing about the subject. Units that
+    never vary are left out; NaN with fewer than two subjects."""
+    S = np.asarray(shapes, dtype=float)
+    subj = np.asarray(subjects)
+    names = sorted(set(subj.tolist()))
+    if len(names) < 2:
+        return float("nan")
+    within = np.mean([S[subj == s].var(axis=0) for s in names], axis=0)
+    between = np.array([S[subj == s].mean(axis=0) for s in names]).var(axis=0)
+    total = within + between
+    ok = total > 0
+    return float(np.mean(between[ok] / total[ok])) if ok.any() else float("nan")
+
+
+def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequence[str]) -> np.ndarray:
+    """Shape parameters of mirrored faces mapped back: of CANDIDE-3's shape units only
+    "Eyes vertical difference" changes under a mirror (its sign)."""
+    S = np.array(shapes, dtype=float)
+    flip = np.asarray(mirrored, dtype=bool)
+    for j, n in enumerate(names):
+        if n == "Eyes vertical difference":
+            S[flip, j] *= -1.0
+    return S
+
+
+# ------------------------------------------------------------------------------------------
+# Running
+# ------------------------------------------------------------------------------------------
+
+_DATA: dict = {}
+
+
+def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
+    from candidefit.io.muct import paper_protocol_faces, read_muct
+
+    scheme = muct68()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
+        faces = read_muct(muct_path, scheme=scheme, warn=lambda msg: None).faces
+    frontal = paper_protocol_faces(faces, n_frontal)
+    subjects = sorted({f.info.subject for f in faces})[::subject_step]
+    keep = set(subjects)
+    cameras = [f for f in faces if f.info.subject in keep]
+    ibug = get_scheme("ibug68", model)
+    synth = [generate_face(model, ibug, ss, SyntheticConfig(), index=i)
+             for i, ss in enumerate(face_seeds(seed, trials))]
+    return {"model": model, "muct": scheme, "ibug": ibug, "frontal": frontal, "cameras": cameras,
+            "synthetic": synth}
+
+
+def _init(*args):
+    """Set up a process (a worker, or this one with ``jobs=1``): the three sets of faces."""
+    _DATA.update(_load_faces(*args))
+
+
+def _run_indexed(task: tuple[int, StudyConfig]) -> tuple[int, dict]:
+    """``(i, _run_config(config))`` of a worker's task ``(i, config)``."""
+    i, config = task
+    return i, _run_config(config)
+
+
+def _fit_muct(face, scheme, model, kw):
+    return fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(scheme), model,
+                         image_size=face.image_size, **kw)
+
+
+def _run_config(config: StudyConfig) -> dict:
+    from candidefit.geometry.alignment import similarity_align
+
+    d = _DATA
+    model, kw = d["model"], config.options()
+    t0 = time.perf_counter()
+    frontal = [_fit_muct(f, d["muct"], model, kw) for f in d["frontal"]]
+    cams = [_fit_muct(f, d["muct"], model, kw) for f in d["cameras"]]
+    used = model.used_vertices
+    vmse, smse, sflip = [], [], []
+    for face in d["synthetic"]:
+        r = fit_landmarks(face.landmarks, d["ibug"], model, image_size=face.image_size,
+                          contour=face.contour, **kw)
+        a = similarity_align(r.v_hat[used], face.v_true[used])
+        vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
+        smse.append(r.mse_px2)
+        sflip.append(r.e_flip)
+    ds = max_displacement(model.S, model.n_vertices)
+    shapes = _unmirrored_shapes(np.array([r.shape for r in cams]), [f.info.mirrored for f in d["cameras"]],
+                                model.shape_unit_names)
+    subjects = [f.info.subject for f in d["cameras"]]
+    return {
+        **asdict(config),
+        "frontal_mse_per_face": [r.mse_px2 for r in frontal],
+        "frontal_mse": float(np.mean([r.mse_px2 for r in frontal])),
+        "frontal_fold_free": float(np.mean([r.e_flip == 0 for r in frontal])),
+        "frontal_e_flip_mean": float(np.mean([r.e_flip for r in frontal])),
+        "cameras_mse": float(np.mean([r.mse_px2 for r in cams])),
+        "cameras_fold_free": float(np.mean([r.e_flip == 0 for r in cams])),
+        "identity_spread": identity_spread(shapes, subjects, ds),
+        "identity_icc": identity_icc(shapes, subjects),
+        "synthetic_mse": float(np.mean(smse)),
+        "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
+        "vertex_mse": float(np.mean(vmse)),
+        "time_ms_median": 1000.0 * float(np.median([r.time_s for r in frontal + cams])),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyConfig] | None = None,
+                    subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
+                    muct_path=None, progress: Callable[[int, int], None] | None = None,
+                    frontal: int = 104) -> dict:
+    """Run every configuration on the three sets of faces (module docstring).
+
+    Parameters
+    ----------
+    model : CandideModel, optional
+    configs : sequence of StudyConfig, optional
+        Default :func:`study_configs`.
+    subject_step : int
+        The ``cameras`` set: every face of every ``subject_step``-th MUCT subject.
+    trials, seed : int
+        Synthetic faces.
+    jobs : int
+        Worker processes (one configuration each at a time).
+    muct_path : path, optional
+        Default ``../shared/muct/muct68.csv``.
+    progress : callable(done, total), optional
+    frontal : int
+        Number of frontal faces (the paper's protocol: 104).
+
+    Returns
+    -------
+    dict
+        ``rows`` (one per configuration, in order, with the measures of the module docstring),
+        ``frontal_below_a6_wp`` added per row, the set sizes and the settings.
+    """
+    if subject_step < 1 or trials < 1 or jobs < 1:
+        raise InputError("subject_step, trials and jobs must be at least 1")
+    model = model if model is not None else load_model()
+    configs = list(configs) if configs is not None else study_configs()
+    t0 = time.perf_counter()
+    args = (model, subject_step, trials, seed, muct_path, frontal)
+    rows: list[dict | None] = [None] * len(configs)
+    if jobs == 1:
+        from threadpoolctl import threadpool_limits
+
+        _init(*args)
+        with threadpool_limits(1):
+            for i, c in enumerate(configs):
+                rows[i] = _run_config(c)
+                if progress:
+                    progress(i + 1, len(configs))
+    else:
+        from contextlib import closing
+
+        from candidefit.util.workers import run_in_workers
+
+        # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
+        done = run_in_workers(_run_indexed, list(enumerate(configs)), min(jobs, len(configs)),
+                              initializer=_init, initargs=args, what="a prior study")
+        with closing(done):
+            for n, (i, row) in enumerate(done, 1):
+                rows[i] = row
+                if progress:
+                    progress(n, len(configs))
+        _DATA.update(_load_faces(*args))  # the set sizes below
+    ref = next((r for r in rows if r["method"] == "A6-WP"), None)
+    for r in rows:
+        r["frontal_below_a6_wp"] = None if ref is None else float(np.mean(
+            np.array(r["frontal_mse_per_face"]) < np.array(ref["frontal_mse_per_face"])))
+    return {"rows": rows, "frontal_faces": len(_DATA["frontal"]), "camera_faces": len(_DATA["cameras"]),
+            "camera_subjects": len({f.info.subject for f in _DATA["cameras"]}),
+            "synthetic_faces": trials, "seed": seed, "subject_step": subject_step,
+            "wall_time_s": time.perf_counter() - t0}
+
+
+# ------------------------------------------------------------------------------------------
+# Output
+# ------------------------------------------------------------------------------------------
+
+def study_table(study: dict) -> str:
+    """The study as a Markdown table, one row per configuration."""
+    head = ("| configuration | frontal MSE px² | below A6-WP | fold-free frontal | fold-free all cameras "
+            "| identity spread | identity ICC | synthetic vertex_mse | synthetic fold-free | ms/fit |")
+    lines = [head, "|" + "---|" * 10]
+    for r in study["rows"]:
+        below = "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%"
+        lines.append(f"| {r['label']} | {r['frontal_mse']:.2f} | {below} | {100 * r['frontal_fold_free']:.1f}% "
+                     f"| {100 * r['cameras_fold_free']:.2f}% | {r['identity_spread']:.3f} "
+                     f"| {r['identity_icc']:.3f} "
+                     f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
+                     f"| {r['time_ms_median']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(study: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = study["rows"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    priors = list(dict.fromkeys(r["prior"] for r in rows if r["prior"] is not None))
+    panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras", 1.0),
+              ("vertex_mse", "synthetic vertex_mse (model units²)", 1.0),
+              ("identity_spread", "identity spread (lower: more consistent)", 1.0))
+    for ax, (key, label, _) in zip(axes, panels):
+        for prior in priors:
+            pts = [r for r in rows if r["prior"] == prior and r["lambda_floor"] is None]
+            ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)
+            for r in pts:
+                ax.annotate(f"{r['lambda_t']:g}", (r["frontal_mse"], r[key]), fontsize=7,
+                            textcoords="offset points", xytext=(3, 3))
+        for r in rows:
+            if r["lambda_floor"] is not None:
+                ax.plot([r["frontal_mse"]], [r[key]], "ks", ms=6, mfc="none")
+                ax.annotate(r["label"], (r["frontal_mse"], r[key]), fontsize=7, textcoords="offset points",
+                            xytext=(4, 4))
+            if r["prior"] is None:
+                ax.plot([r["frontal_mse"]], [r[key]], "kx" if r["method"] == "DLT" else "k^", ms=8)
+                ax.annotate(r["label"], (r["frontal_mse"], r[key]), fontsize=8, textcoords="offset points",
+                            xytext=(4, -10))
+        ax.set_xlabel("mean MSE, 104 frontal MUCT faces (px²)")
+        ax.set_ylabel(label)
+        if key == "vertex_mse":
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend(title="prior (labels: λ_t)")
+    fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and "
+                 "identity consistency")
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:
+    """Write ``prior_study.json``, ``prior_study.md`` and (with matplotlib) ``prior_pareto.png``
+    into ``out_dir``; returns the paths written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    p = out / "prior_study.json"
+    atomic_write_text(p, json.dumps(_clean(study), indent=1, allow_nan=False) + "\n")
+    written.append(p)
+    md = ["# Prior study (issue #9, item 4)", ""]
+    if command:
+        md += [f"`{command}`", ""]
+    md += [f"{study['frontal_faces']} frontal MUCT faces (the paper's protocol); all cameras: "
+           f"{study['camera_faces']} faces of {study['camera_subjects']} subjects (every "
+           f"{study['subject_step']}th); {study['synthetic_faces']} synthetic faces (seed {study['seed']}, "
+           "1 px noise, jaw points on the silhouette, dynamic contour). Every fit uses the dynamic contour.", "",
+           study_table(study)]
+    try:
+        import matplotlib  # noqa: F401
+
+        p = out / "prior_pareto.png"
+        _plot(study, p)
+        written.append(p)
+        md += ["![Pareto plot](prior_pareto.png)", ""]
+    except ImportError:
+        pass
+    p = out / "prior_study.md"
+    atomic_write_text(p, "\n".join(md))
+    written.append(p)
+    return written

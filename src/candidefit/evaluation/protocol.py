@@ -1,0 +1,826 @@
+"""The evaluation of issue #4: every variant of the paper on synthetic and real faces.
+
+For each face every *fit configuration* (variant, λ_t, λ_c, noise level) is run once with
+:func:`candidefit.fit.fitting.fit_landmarks`; one :class:`FitRecord` per (face, configuration)
+holds the metrics. A fit that raises is recorded as failed (``ok=False``, with the error),
+never dropped. :func:`summarise` turns the records into the JSON object of
+``candidefit evaluate --json``.
+
+Metrics
+-------
+``mse_px2``
+    The paper's MSE: mean squared 2D distance (pixels²) between the feature points and their
+    fitted, projected model points.
+``noise_floor``
+    (synthetic) the same for the true model and camera, i.e. what fitting with the true
+    parameters gives (about ``2σ²``).
+``e_flip``, ``e_flipw``
+    Folded triangles of the fitted mesh and their summed area (:mod:`candidefit.fit.prior`).
+``vertex_mse``
+    (synthetic) mean squared 3D distance over the used vertices (104 for CANDIDE-3) between the
+    estimated ``v̂`` and the true deformed shape, in model units², after aligning the estimate
+    to the truth with the least-squares similarity transform (Umeyama 1991,
+    :func:`similarity_align`): the projective and weak-perspective cameras absorb a global
+    scale, rotation and translation of the shape, so these are not the shape's error.
+``neutral_vertex_mse``
+    (synthetic) ``neutral_vertex_mse`` is the same for the undeformed mean face ``v̄`` (the
+    error of estimating nothing), the reference a useful fit must beat.
+``shape_param_rmse``, ``animation_param_rmse``
+    (synthetic) RMS over all units of ``(p̂_j − p_j)·d_j``, the parameter error expressed as the
+    largest vertex displacement it causes (model units); units not estimated count with
+    ``p̂_j = 0``.
+
+Real faces come in *groups*: ``annotated`` (the ``.pts`` annotation beside an image, one
+face per image, named by the image file) and ``dlib`` (every face dlib detects in every image,
+its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
+metric per group (``groups``) besides the pooled ``variants``.
+
+MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.io.muct`): every face of
+``../shared/muct/muct68.csv`` (or a subset), scheme ``muct68``, each face fitted with the
+pairs of its available points only (a per-face sub-scheme); the records also hold the pose and
+the parameters, and :func:`candidefit.evaluation.muct.summarise_muct` gives the summary (the
+paper's protocol, per camera, distributions, the consistency measures).
+
+Faces run in parallel over processes (``jobs``); face ``i``'s random stream is the ``i``-th
+child of ``SeedSequence(seed)`` and BLAS runs single-threaded in every worker (and in the
+calling process), so the results (all but the times) are identical for any ``jobs``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.evaluation.protocol.synthetic import (
+    SyntheticConfig,
+    face_seeds,
+    generate_face,
+    max_displacement,
+    noise_floor,
+)
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import FitOptions, get_method
+from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.setup import prepare
+from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+from candidefit.geometry.alignment import similarity_align
+from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.wfm.lookup import load_model
+from candidefit.util.workers import run_in_workers, usable_cpus
+
+__all__ = [
+    "VARIANTS",
+    "LAMBDA_T_SWEEP",
+    "LAMBDA_C_SWEEP",
+    "NOISE_SWEEP",
+    "FitConfig",
+    "FitRecord",
+    "EvaluationConfig",
+    "EvaluationResult",
+    "RealFace",
+    "real_faces",
+    "fit_configs",
+    "evaluate_face",
+    "run_evaluation",
+    "summarise",
+    "estimable_counts",
+    "default_images_dir",
+    "IMAGE_EXTENSIONS",
+    "REAL_GROUPS",
+]
+
+#: The paper's variants, in the issue's order.
+VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
+LAMBDA_T_SWEEP = (0.1, 1.0, 10.0, 100.0)
+LAMBDA_C_SWEEP = (0.1, 0.2, 0.3, 0.5, 0.7, 0.9)
+NOISE_SWEEP = (0.0, 0.5, 1.0, 2.0, 4.0)
+LAMBDA_T_SWEEP_VARIANTS = ("DLT-S-lambda",)
+LAMBDA_C_SWEEP_VARIANTS = ("DLT-S", "DLT-S-lambda")
+NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
+#: Variants drawn per face (the paper's Fig. 5).
+PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
+DATA_KINDS = ("synthetic", "real", "muct")
+#: The groups of real faces, in report order.
+REAL_GROUPS = ("annotated", "dlib")
+#: File name endings taken to be images in ``--images``.
+IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
+
+
+def default_images_dir() -> Path:
+    """``../shared/images`` relative to the repository root."""
+    from candidefit.util.paths import shared_dir
+
+    return shared_dir() / "images"
+
+
+# ------------------------------------------------------------------------------------------
+# Configuration
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FitConfig:
+    """One fit per face: the variant and its settings (``lambda_t`` is None without a prior;
+    ``noise_px`` is None on real data)."""
+
+    variant: str
+    lambda_t: float | None
+    lambda_c: float
+    noise_px: float | None
+
+    @classmethod
+    def make(cls, variant: str, lambda_t: float, lambda_c: float, noise_px: float | None) -> FitConfig:
+        m = get_method(variant)
+        return cls(m.name, float(lambda_t) if m.prior else None, float(lambda_c),
+                   None if noise_px is None else float(noise_px))
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """The experiment (defaults: the issue's default synthetic protocol).
+
+    Attributes
+    ----------
+    data : {'synthetic', 'real'}
+    trials : int
+        Number of synthetic faces (ignored for real data).
+    seed : int
+    noise_px : float
+        Pixel noise σ of the synthetic feature points (main table).
+    landmarks : {'ibug68', 'all'}
+        The landmark scheme (real data: ibug68 only, the ``.pts`` files' 68 points).
+    lambda_t, lambda_c : float
+        Prior weight and correlation threshold of the main table.
+    variants : tuple of str
+    jobs : int
+        Worker processes (1: in this process).
+    images : Path, optional
+        Folder of the real images (default :func:`default_images_dir`).
+    synthetic : SyntheticConfig
+        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``); its
+        ``jaw`` says where the jaw-line points are (default on the silhouette, fitted with the
+        dynamic contour; ``vertices``: at their fixed vertices, fitted with the fixed contour).
+    sweeps : bool
+        Run the λ_t, λ_c and noise sweeps.
+    lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
+    detect : bool
+        Real data: add the ``dlib`` group (every face dlib detects in every image).
+    muct : Path, optional
+        MUCT data: the landmark CSV file (default :func:`candidefit.io.muct.default_muct_path`).
+    subset : {'all', 'frontal'}
+        MUCT data: every face, or camera ``a`` not mirrored.
+    faces : int, optional
+        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.io.muct.select_faces`).
+    """
+
+    data: str = "synthetic"
+    trials: int = 200
+    seed: int = 0
+    noise_px: float = 1.0
+    landmarks: str = "ibug68"
+    lambda_t: float = 10.0
+    lambda_c: float = LAMBDA_C_DEFAULT
+    variants: tuple[str, ...] = VARIANTS
+    jobs: int = 1
+    images: Path | None = None
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+    sweeps: bool = True
+    lambda_t_sweep: tuple[float, ...] = LAMBDA_T_SWEEP
+    lambda_c_sweep: tuple[float, ...] = LAMBDA_C_SWEEP
+    noise_sweep: tuple[float, ...] = NOISE_SWEEP
+    detect: bool = True
+    muct: Path | None = None
+    subset: str = "all"
+    faces: int | None = None
+
+    def validated(self) -> EvaluationConfig:
+        """Refuse nonsensical options with one :class:`InputError` line naming the option."""
+        if self.data not in DATA_KINDS:
+            raise InputError(f"data must be synthetic, real or muct, got {self.data!r}", param="data")
+        if self.data == "muct":
+            return self._validated_muct()
+        if not (isinstance(self.trials, (int, np.integer)) and self.trials >= 1):
+            raise InputError(f"trials must be a whole number >= 1, got {self.trials!r}", param="trials")
+        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
+            raise InputError(f"seed must be a whole number >= 0, got {self.seed!r}", param="seed")
+        if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
+            raise InputError(f"noise_px must be a finite number of pixels >= 0, got {self.noise_px}", param="noise_px")
+        if self.landmarks not in ("ibug68", "all"):
+            raise InputError(f"landmarks must be ibug68 or all, got {self.landmarks!r}", param="landmarks")
+        if self.data == "real" and self.landmarks != "ibug68":
+            raise InputError("landmarks all needs synthetic data (the .pts annotations have 68 points)",
+                             param="landmarks")
+        for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
+        for name, v in (("lambda_c", self.lambda_c),) + tuple(("lambda_c_sweep", x) for x in self.lambda_c_sweep):
+            if not (math.isfinite(v) and 0.0 < v < 1.0):
+                raise InputError(f"{name} must be strictly between 0 and 1, got {v}", param=name)
+        for v in self.noise_sweep:
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
+        if not (isinstance(self.jobs, (int, np.integer)) and self.jobs >= 1):
+            raise InputError(f"jobs must be a whole number >= 1, got {self.jobs!r}", param="jobs")
+        if not self.variants:
+            raise InputError("variants: give at least one variant", param="variants")
+        names = []
+        for v in self.variants:
+            try:
+                names.append(get_method(v).name)
+            except InputError:
+                raise InputError(f"variants: unknown variant {v!r}; choose from {', '.join(VARIANTS)}",
+                                 param="variants") from None
+        images = self.images
+        if self.data == "real":
+            images = Path(images) if images is not None else default_images_dir()
+            if not images.is_dir():
+                raise InputError("images: not a directory", images, param="images")
+        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
+        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
+                       noise_px=float(self.noise_px))
+
+    def _validated_muct(self) -> EvaluationConfig:
+        """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
+        from candidefit.io.muct import MUCT_SUBSETS, default_muct_path
+
+        if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
+            raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
+        if self.subset not in MUCT_SUBSETS:
+            raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}", param="subset")
+        if self.faces is not None and not (isinstance(self.faces, (int, np.integer)) and self.faces >= 1):
+            raise InputError(f"faces must be a whole number >= 1, got {self.faces!r}", param="faces")
+        muct = Path(self.muct) if self.muct is not None else default_muct_path()
+        if not muct.is_file():
+            raise InputError("muct: no such file", muct, param="muct")
+        # the options shared with the other data kinds (λ_t, λ_c, jobs, variants) are checked as usual
+        checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
+        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
+                       images=None)
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
+        d["images"] = None if self.images is None else str(self.images)
+        d["muct"] = None if self.muct is None else str(self.muct)
+        d["variants"] = list(self.variants)
+        for k in ("lambda_t_sweep", "lambda_c_sweep", "noise_sweep"):
+            d[k] = list(d[k])
+        d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
+        return d
+
+
+def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
+    """Every distinct fit run per face: the main table, then the sweeps (duplicates removed)."""
+    synthetic = config.data == "synthetic"
+    noise = config.noise_px if synthetic else None
+    out = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
+    if config.sweeps and config.data != "muct":
+        out += [FitConfig.make(v, lt, config.lambda_c, noise)
+                for v in LAMBDA_T_SWEEP_VARIANTS for lt in config.lambda_t_sweep]
+        out += [FitConfig.make(v, config.lambda_t, lc, noise)
+                for v in LAMBDA_C_SWEEP_VARIANTS for lc in config.lambda_c_sweep]
+        if synthetic:
+            out += [FitConfig.make(v, config.lambda_t, config.lambda_c, s)
+                    for v in NOISE_SWEEP_VARIANTS for s in config.noise_sweep]
+    return list(dict.fromkeys(out))
+
+
+# ------------------------------------------------------------------------------------------
+# Faces and records
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class RealFace:
+    """A real photograph's feature points: ``landmarks`` (n_points, 2) in scheme order."""
+
+    name: str
+    landmarks: np.ndarray
+    image_size: tuple[int, int] | None
+    group: str = "annotated"
+    path: str | None = None
+
+
+@dataclass(frozen=True)
+class FitRecord:
+    """The metrics of one fit of one face (None where not applicable or the fit failed)."""
+
+    face: int
+    face_name: str
+    group: str
+    variant: str
+    lambda_t: float | None
+    lambda_c: float
+    noise_px: float | None
+    ok: bool
+    error: str | None = None
+    mse_px2: float | None = None
+    noise_floor: float | None = None
+    e_flip: int | None = None
+    e_flipw: float | None = None
+    estimated_animation_units: int | None = None
+    estimated_shape_units: int | None = None
+    shape_subsets: int | None = None
+    animation_subsets: int | None = None
+    time_ms: float | None = None
+    iterations: int | None = None
+    converged: bool | None = None
+    vertex_mse: float | None = None
+    neutral_vertex_mse: float | None = None
+    shape_param_rmse: float | None = None
+    animation_param_rmse: float | None = None
+    yaw: float | None = None
+    pitch: float | None = None
+    roll: float | None = None
+    shape: tuple[float, ...] | None = field(default=None, repr=False)
+    animation: tuple[float, ...] | None = field(default=None, repr=False)
+
+    #: Fields too long for a CSV cell (the parameter vectors).
+    VECTOR_FIELDS = ("shape", "animation")
+
+    @property
+    def config(self) -> FitConfig:
+        return FitConfig(self.variant, self.lambda_t, self.lambda_c, self.noise_px)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _params_of(res) -> dict:
+    """Pose (degrees) and parameters of a fit, NaN for the units it did not estimate."""
+    from candidefit.evaluation.protocol.consistency import head_pose
+
+    yaw, pitch, roll = head_pose(res)
+    shape = np.full(res.shape.size, np.nan)
+    shape[list(res.estimated_shape)] = res.shape[list(res.estimated_shape)]
+    anim = np.full(res.animation.size, np.nan)
+    anim[list(res.estimated_animation)] = res.animation[list(res.estimated_animation)]
+    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
+            "animation": tuple(anim.tolist())}
+
+
+def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
+                        d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
+    extra = _params_of(res) if with_params else {}
+    if face is not None:
+        used = model.used_vertices
+        aligned = similarity_align(res.v_hat[used], face.v_true[used])
+        extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
+        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
+        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
+        extra["noise_floor"] = noise_floor(face, scheme, landmarks)
+        neutral = similarity_align(model.vertices[used], face.v_true[used])
+        extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
+    return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
+                     e_flipw=float(res.e_flipw), estimated_animation_units=len(res.estimated_animation),
+                     estimated_shape_units=len(res.estimated_shape),
+                     shape_subsets=len(res.shape_subsets), animation_subsets=len(res.animation_subsets),
+                     time_ms=1000.0 * elapsed, iterations=int(res.iterations),
+                     converged=bool(res.converged), **extra)
+
+
+def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
+                  index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
+    """Run every configuration on one face (a :class:`~candidefit.evaluation.synthetic.SyntheticFace` or a
+    :class:`RealFace`); a fit that raises becomes a failed record with its error message.
+    ``with_params``: the records also hold the head pose and the parameters (MUCT)."""
+    synthetic = not isinstance(face, RealFace)
+    name = f"synthetic-{index:04d}" if synthetic else face.name
+    group = "synthetic" if synthetic else face.group
+    d_s = max_displacement(model.S, model.n_vertices) if synthetic else None
+    d_a = max_displacement(model.A, model.n_vertices) if synthetic else None
+    out = []
+    for c in configs:
+        base = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
+                    lambda_c=c.lambda_c, noise_px=c.noise_px)
+        landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
+        kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
+        if synthetic:  # the contour treatment that matches how the jaw points were made
+            kw["contour"] = face.contour
+        t0 = time.perf_counter()
+        try:
+            res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,
+                      lambda_c=c.lambda_c, **kw)
+            elapsed = time.perf_counter() - t0
+            rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
+                                      d_s, d_a, elapsed, with_params)
+        except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
+            msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
+            rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
+        out.append(rec)
+    return out
+
+
+def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
+               warn: Callable[[str], None] | None = None) -> list[RealFace]:
+    """The real faces of a folder: the ``annotated`` group, then the ``dlib`` group.
+
+    Every file whose name ends in one of :data:`IMAGE_EXTENSIONS` is read (sorted by name).
+    Its ``.pts`` annotation, if there is one, gives a face of group ``annotated`` named by the
+    file (``einstein.jpg``); every face the detector finds gives a face of group ``dlib`` named
+    ``einstein.jpg#0``, ``#1``, ... (largest box first).
+
+    Parameters
+    ----------
+    images : Path
+        The folder.
+    scheme : LandmarkScheme
+        The 68-point iBUG scheme (annotations and detections are iBUG-68).
+    detector : LandmarkDetector, "auto" or None
+        "auto": one :class:`candidefit.photo.detect.DlibDetector` (default upsampling); None: no
+        ``dlib`` group.
+    warn : callable(str), optional
+        Receives one line per skipped file (unreadable image) and one if the ``dlib`` group is
+        skipped because dlib/OpenCV are not installed (default :func:`warnings.warn`).
+
+    Returns
+    -------
+    list of RealFace
+
+    Raises
+    ------
+    InputError
+        A malformed ``.pts`` (from :func:`candidefit.io.landmarks.read_landmarks`), or no face at all.
+    """
+    import warnings
+
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.detect import INSTALL_HINT
+
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    if detector == "auto":
+        try:
+            from candidefit.photo.detect import DlibDetector
+
+            detector = DlibDetector()
+        except InputError as exc:
+            warn(f"dlib group skipped: {exc}")
+            detector = None
+    from importlib.util import find_spec
+
+    from candidefit.photo.imaging import read_image
+
+    can_read = find_spec("cv2") is not None  # without OpenCV: annotations only, no image sizes
+    if detector is not None and not can_read:
+        warn(f"dlib group skipped: reading images needs OpenCV: {INSTALL_HINT}")
+        detector = None
+    annotated, detected = [], []
+    for img in sorted(Path(images).iterdir()):
+        if img.suffix.lower() not in IMAGE_EXTENSIONS or not img.is_file():
+            continue
+        pts = img.with_suffix(".pts")
+        image = None
+        if can_read:
+            try:
+                image = read_image(img)
+            except InputError as exc:
+                warn(f"skipping {img}: {exc.message}")
+                continue
+        size = None if image is None else (int(image.shape[1]), int(image.shape[0]))
+        if pts.is_file():
+            lm = read_landmarks(pts, n_points=scheme.n_points)
+            annotated.append(RealFace(img.name, lm, size, "annotated", str(img)))
+        if detector is not None and image is not None:
+            try:
+                found = detector.detect(image)
+            except InputError as exc:
+                warn(f"no dlib faces from {img}: {exc.message}")
+                found = []
+            for k, det in enumerate(found):
+                detected.append(RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size,
+                                         "dlib", str(img)))
+    faces = annotated + detected
+    if not faces:
+        raise InputError("images: no image with a .pts annotation beside it and no detected face", images,
+                         param="images")
+    return faces
+
+
+# ------------------------------------------------------------------------------------------
+# Running
+# ------------------------------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(model: CandideModel) -> None:
+    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model."""
+    _WORKER["model"] = model
+
+
+def _run_task(task):
+    kind, index, payload, scheme, syn_config, configs = task
+    model = _WORKER["model"]
+    face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
+    return index, evaluate_face(face, configs, model, scheme, index, with_params=kind == "muct")
+
+
+def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
+    """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
+    of the data: the file, the skipped rows and the paper-protocol faces among those run."""
+    from candidefit.io.muct import (
+        MUCT_IMAGE_SIZE,
+        paper_protocol_faces,
+        read_muct,
+        select_faces,
+    )
+
+    min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
+    data = read_muct(config.muct, scheme, min_pairs=min_pairs, warn=warn)
+    faces = select_faces(data.faces, config.subset, config.faces)
+    chosen = {f.name for f in faces}
+    protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
+    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera, f"{data.path}:{f.line}"),
+              f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
+    # faces with the same available points share one prepared setup: run them together
+    tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
+    info = {"path": str(data.path), "skipped": [str(s) for s in data.skipped], "protocol": protocol,
+            "rows": len(data.faces) + len(data.skipped)}
+    return tasks, info
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children (the workers), s."""
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average (None where the system has none)."""
+    import os
+
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluationResult:
+    """Records of a run (ordered by face, then configuration) and their summary."""
+
+    config: EvaluationConfig
+    records: tuple[FitRecord, ...]
+    summary: dict
+    wall_time_s: float
+
+
+def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
+                   progress: Callable[[int, int], None] | None = None, detector="auto",
+                   warn: Callable[[str], None] | None = None) -> EvaluationResult:
+    """Run the experiment.
+
+    Parameters
+    ----------
+    config : EvaluationConfig
+    model : CandideModel, optional
+        Default :func:`candidefit.model.lookup.load_model`.
+    progress : callable(done, total), optional
+        Called after each face.
+    detector : LandmarkDetector or "auto"
+        Real data with ``config.detect``: the detector of the ``dlib`` group ("auto": one
+        :class:`candidefit.photo.detect.DlibDetector`); detection runs in this process.
+    warn : callable(str), optional
+        Also receives each warning line (skipped files, skipped ``dlib`` group); the lines are
+        in ``summary["warnings"]`` either way.
+
+    Returns
+    -------
+    EvaluationResult
+    """
+    from threadpoolctl import threadpool_limits
+
+    t0 = time.perf_counter()
+    cpu0, load0 = _cpu_seconds(), _load_average()
+    config = config.validated()
+    model = model if model is not None else load_model()
+    scheme = get_scheme(config.landmarks, model)
+    configs = fit_configs(config)
+    warnings_: list[str] = []
+
+    def _warn(msg: str) -> None:
+        warnings_.append(msg)
+        if warn is not None:
+            warn(msg)
+
+    muct_info = None
+    if config.data == "synthetic":
+        tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
+                 for i, ss in enumerate(face_seeds(config.seed, config.trials))]
+    elif config.data == "muct":
+        tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
+    else:
+        faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
+        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
+    results: dict[int, list[FitRecord]] = {}
+    total = len(tasks)
+    if config.jobs == 1 or total <= 1:
+        with threadpool_limits(1):
+            _WORKER["model"] = model
+            try:
+                for task in tasks:
+                    i, recs = _run_task(task)
+                    results[i] = recs
+                    if progress:
+                        progress(len(results), total)
+            finally:
+                _WORKER.pop("model", None)
+    else:
+        from contextlib import closing
+
+        # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
+        done = run_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()),
+                              initializer=_init_worker, initargs=(model,))
+        with closing(done):
+            for i, recs in done:
+                results[i] = recs
+                if progress:
+                    progress(len(results), total)
+    records = tuple(r for i in sorted(results) for r in results[i])
+    if muct_info is not None:
+        from candidefit.evaluation.protocol.muct import summarise_muct
+
+        summary = summarise_muct(records, config, model, muct_info)
+    else:
+        summary = summarise(records, config, model)
+    summary["warnings"] = warnings_
+    wall = time.perf_counter() - t0
+    summary["wall_time_s"] = wall
+    if muct_info is not None:
+        from candidefit.evaluation.protocol.muct import add_targets
+
+        # the machine may be shared: the CPU time of this process and its workers, and the load
+        summary["cpu_time_s"] = _cpu_seconds() - cpu0
+        summary["load_average"] = {"start": load0, "end": _load_average()}
+        add_targets(summary, records)
+    return EvaluationResult(config, records, summary, wall)
+
+
+# ------------------------------------------------------------------------------------------
+# Summaries
+# ------------------------------------------------------------------------------------------
+
+def _mean(x):
+    return float(np.mean(x)) if len(x) else None
+
+
+def _median(x):
+    return float(np.median(x)) if len(x) else None
+
+
+def _max(x):
+    return float(np.max(x)) if len(x) else None
+
+
+def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
+    ok = [r for r in recs if r.ok]
+    mse = [r.mse_px2 for r in ok]
+    flips = np.array([r.e_flip for r in ok], dtype=float)
+    flipw = [r.e_flipw for r in ok]
+    d = {
+        "faces": len(recs),
+        "failed": len(recs) - len(ok),
+        "errors": sorted({r.error for r in recs if not r.ok}),
+        "mse_px2": _mean(mse),
+        "mse_px2_median": _median(mse),
+        "e_flip_mean": _mean(flips),
+        "e_flip_max": None if not ok else int(flips.max()),
+        "e_flip_trial_fraction": _mean(flips > 0),
+        "e_flipw_mean": _mean(flipw),
+        "e_flipw_max": _max(flipw),
+        "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
+        "estimated_animation_units": ok[0].estimated_animation_units if ok else None,
+        "estimated_shape_units": ok[0].estimated_shape_units if ok else None,
+        "shape_subsets": ok[0].shape_subsets if ok else None,
+        "animation_subsets": ok[0].animation_subsets if ok else None,
+        "time_ms_median": _median([r.time_ms for r in ok]),
+        "converged_fraction": _mean([bool(r.converged) for r in ok]),
+    }
+    if synthetic:
+        floor = [r.noise_floor for r in ok]
+        d["noise_floor"] = _mean(floor)
+        d["mse_to_noise_floor"] = (d["mse_px2"] / d["noise_floor"]) if ok and d["noise_floor"] else None
+        d["vertex_mse"] = _mean([r.vertex_mse for r in ok])
+        d["vertex_mse_median"] = _median([r.vertex_mse for r in ok])
+        d["neutral_vertex_mse"] = _mean([r.neutral_vertex_mse for r in ok])
+        d["shape_param_rmse"] = _mean([r.shape_param_rmse for r in ok])
+        d["animation_param_rmse"] = _mean([r.animation_param_rmse for r in ok])
+    return d
+
+
+def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
+                     lambda_c: float = LAMBDA_C_DEFAULT) -> dict:
+    """Estimable action/shape units and the number of subsets per landmark scheme."""
+    out = {}
+    for name in schemes:
+        setup = prepare(model, get_scheme(name, model), FitOptions(method="DLT-S-lambda", lambda_c=lambda_c))
+        out[name] = {"pairs": int(setup.vertex_indices.size),
+                     "animation_units": len(setup.animation_split.estimable),
+                     "shape_units": len(setup.shape_split.estimable),
+                     "animation_subsets": len(setup.animation_split.subsets),
+                     "shape_subsets": len(setup.shape_split.subsets)}
+    return out
+
+
+def _select(records, **kw):
+    return [r for r in records if all(getattr(r, k) == v for k, v in kw.items())]
+
+
+def _pct_lower(a, b):
+    """How much lower ``b`` is than ``a``, in percent of ``a``."""
+    if a is None or b is None or a == 0:
+        return None
+    return 100.0 * (a - b) / a
+
+
+def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
+    """Main table, sweeps and comparison of a set of records (all faces, or one group)."""
+    synthetic = config.data == "synthetic"
+    noise = config.noise_px if synthetic else None
+    main = {}
+    for v in config.variants:
+        c = FitConfig.make(v, config.lambda_t, config.lambda_c, noise)
+        main[v] = _stats([r for r in records if r.config == c], synthetic)
+
+    def stats_at(v, lt, lc, s):
+        return _stats([r for r in records if r.config == FitConfig.make(v, lt, lc, s)], synthetic)
+
+    sweeps: dict = {}
+    if config.sweeps:
+        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **stats_at(v, lt, config.lambda_c, noise))
+                                  for lt in config.lambda_t_sweep] for v in LAMBDA_T_SWEEP_VARIANTS}
+        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **stats_at(v, config.lambda_t, lc, noise))
+                                  for lc in config.lambda_c_sweep] for v in LAMBDA_C_SWEEP_VARIANTS}
+        if synthetic:
+            sweeps["noise"] = {v: [dict(noise_px=x, **stats_at(v, config.lambda_t, config.lambda_c, x))
+                                   for x in config.noise_sweep] for v in NOISE_SWEEP_VARIANTS}
+    first = records[0].variant if records else None
+    return {"faces": [r.face_name for r in records if r.variant == first and r.config == FitConfig.make(
+                first, config.lambda_t, config.lambda_c, noise)] if records else [],
+            "variants": main, "sweeps": sweeps, "comparison": _comparison(records, config, main, noise)}
+
+
+def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
+    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md).
+
+    ``variants``, ``sweeps`` and ``comparison`` pool all faces; on real data ``groups`` maps
+    each group present (``annotated``, ``dlib``) to the same three for its faces alone (and
+    its ``faces``)."""
+    synthetic = config.data == "synthetic"
+    block = _block(records, config)
+    out = {
+        "data": config.data,
+        "trials": len({r.face for r in records}),
+        "seed": config.seed,
+        "landmarks": config.landmarks,
+        "noise_px": config.noise_px if synthetic else None,
+        "lambda_t": config.lambda_t,
+        "lambda_c": config.lambda_c,
+        "jobs": config.jobs,
+        "config": config.to_dict(),
+        "faces": block["faces"],
+        "variants": block["variants"],
+        "failed": int(sum(not r.ok for r in records)),
+        "fits": len(records),
+        "estimable": estimable_counts(model, lambda_c=config.lambda_c),
+        "sweeps": block["sweeps"],
+        "comparison": block["comparison"],
+    }
+    if not synthetic:
+        present = [g for g in REAL_GROUPS if any(r.group == g for r in records)]
+        present += sorted({r.group for r in records} - set(present))
+        out["groups"] = {g: _block([r for r in records if r.group == g], config) for g in present}
+    return out
+
+
+def _per_face(records, config, variant, noise):
+    c = FitConfig.make(variant, config.lambda_t, config.lambda_c, noise)
+    return {r.face: r for r in records if r.config == c}
+
+
+def _comparison(records, config, main, noise) -> dict:
+    """The paper's headline comparison DLT-S-λ vs A6-WP (and the issue's targets)."""
+    out: dict = {}
+    if "DLT-S-lambda" in main and "A6-WP" in main:
+        ours, base = main["DLT-S-lambda"], main["A6-WP"]
+        a = _per_face(records, config, "A6-WP", noise)
+        b = _per_face(records, config, "DLT-S-lambda", noise)
+        both = [i for i in a if i in b and a[i].ok and b[i].ok]
+        out["dlt_s_lambda_vs_a6_wp"] = {
+            "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),
+            "e_flip_reduction_pct": _pct_lower(base["e_flip_mean"], ours["e_flip_mean"]),
+            "mse_lower_on_faces": int(sum(b[i].mse_px2 < a[i].mse_px2 for i in both)),
+            "e_flip_lower_or_equal_on_faces": int(sum(b[i].e_flip <= a[i].e_flip for i in both)),
+            "faces_compared": len(both),
+            "paper": {"mse": [98.95, 9.42], "e_flip": [19.68, 1.05]},
+        }
+    if config.data == "synthetic":
+        vm = {v: s.get("vertex_mse") for v, s in main.items() if s.get("vertex_mse") is not None}
+        out["lowest_vertex_mse"] = min(vm, key=vm.get) if vm else None
+    return out

@@ -1,0 +1,687 @@
+"""Tables, the Markdown report and the PNG plots of ``candidefit evaluate`` (matplotlib, Agg).
+
+:func:`write_report` writes into a folder (every file atomically):
+
+- ``report.md`` — the protocol, the main table, the sweeps, the comparison with the paper;
+- ``results.json`` — the summary (the ``--json`` object);
+- ``records.csv`` — one row per face and fit configuration;
+- ``boxplots.png`` (MSE and ``E_flip`` per variant, the paper's Fig. 4), ``lambda_t.png``,
+  ``lambda_c.png`` (number of subsets, MSE, ``E_flip``), ``noise.png`` (synthetic: MSE and
+  vertex error against pixel noise) and ``per_face.png`` (A-WP, DLT-S, DLT-S-λ per face, the
+  paper's Fig. 5).
+
+On real data the tables, the comparison with the paper and the sweeps are given per group of
+faces (``annotated``, ``dlib``); the box plots and sweep plots draw the groups side by side and
+the per-face plot names each face.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.util.atomic import atomic_path, atomic_write_text
+
+__all__ = [
+    "main_table",
+    "markdown_table",
+    "sweep_tables",
+    "markdown_report",
+    "plot_boxplots",
+    "plot_lambda_t",
+    "plot_lambda_c",
+    "plot_noise",
+    "plot_per_face",
+    "records_csv",
+    "write_report",
+    "muct_tables",
+    "muct_markdown_report",
+    "plot_muct_distributions",
+    "plot_muct_cameras",
+    "plot_muct_consistency",
+    "write_muct_report",
+]
+
+
+def _fmt(x, digits: int = 3) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x)
+    if not math.isfinite(x):
+        return "–"
+    if x != 0 and (abs(x) < 10 ** -(digits - 1) or abs(x) >= 1e5):
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}" if abs(x) >= 1 else f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
+
+
+def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """Headers and rows (strings) of the per-variant table."""
+    synthetic = summary["data"] == "synthetic"
+    headers = ["variant", "mse_px2"] + (["×floor"] if synthetic else []) + [
+        "e_flip mean", "e_flip max", "faces flipped", "e_flipw mean", "AU", "SU", "ms/fit"]
+    if synthetic:
+        headers += ["vertex_mse", "SU err", "AU err"]
+    headers += ["failed"]
+    rows = []
+    for v, s in summary["variants"].items():
+        row = [v, _fmt(s["mse_px2"])]
+        if synthetic:
+            row.append(_fmt(s.get("mse_to_noise_floor")))
+        frac = s["e_flip_trial_fraction"]
+        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]),
+                "–" if frac is None else f"{100 * frac:.3g}%", _fmt(s["e_flipw_mean"]),
+                _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
+                _fmt(s["time_ms_median"])]
+        if synthetic:
+            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")),
+                    _fmt(s.get("animation_param_rmse"))]
+        row.append(f"{s['failed']}/{s['faces']}")
+        rows.append(row)
+    return headers, rows
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
+    synthetic = summary["data"] == "synthetic"
+    out = {}
+    for name, key in (("lambda_t", "lambda_t"), ("lambda_c", "lambda_c"), ("noise", "noise_px")):
+        per = summary.get("sweeps", {}).get(name)
+        if not per:
+            continue
+        headers = ["variant", key, "subsets (SU+AU)", "mse_px2"] + (["noise floor"] if synthetic else []) + [
+            "e_flip mean", "faces flipped"] + (["vertex_mse"] if synthetic else []) + ["failed"]
+        rows = []
+        for v, items in per.items():
+            for it in items:
+                frac = it["e_flip_trial_fraction"]
+                sub = ("–" if it["shape_subsets"] is None
+                       else f"{it['shape_subsets']}+{it['animation_subsets']}")
+                row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
+                if synthetic:
+                    row.append(_fmt(it.get("noise_floor")))
+                row += [_fmt(it["e_flip_mean"]), "–" if frac is None else f"{100 * frac:.3g}%"]
+                if synthetic:
+                    row.append(_fmt(it.get("vertex_mse")))
+                row.append(f"{it['failed']}/{it['faces']}")
+                rows.append(row)
+        out[name] = (headers, rows)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Plots
+# ------------------------------------------------------------------------------------------
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    _plt().close(fig)
+    return Path(path)
+
+
+def _main_records(records, summary):
+    """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
+    from candidefit.evaluation.protocol.protocol import FitConfig
+
+    noise = summary["noise_px"]
+    out = {}
+    for v in summary["variants"]:
+        c = FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], noise)
+        out[v] = [r for r in records if r.config == c]
+    return out
+
+
+def _groups(summary: dict) -> list:
+    """The groups of real faces present (``[None]``: one pooled set, e.g. synthetic data)."""
+    groups = list(summary.get("groups") or {})
+    return groups if groups else [None]
+
+
+def plot_boxplots(records, summary: dict, path: Path) -> Path:
+    """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4), one box per group of real
+    faces; failed fits are left out of the boxes and counted in the labels."""
+    plt = _plt()
+    main = _main_records(records, summary)
+    groups = _groups(summary)
+    per = {(v, g): [r for r in recs if g is None or r.group == g] for v, recs in main.items() for g in groups}
+    names = list(per)
+    fig, axes = plt.subplots(1, 2, figsize=(12 if len(groups) == 1 else 16, 4.2))
+    labels = [v + ("" if g is None else f" [{g}]")
+              + (f"\n({sum(not r.ok for r in per[v, g])} failed)" if any(not r.ok for r in per[v, g]) else "")
+              for v, g in names]
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in per[v] if r.ok] or [np.nan] for v in names]
+        ax.boxplot(data, tick_labels=labels, showmeans=True)
+        ax.set_title(title)
+        if len(groups) == 1:
+            ax.tick_params(axis="x", rotation=45)
+        else:
+            plt.setp(ax.get_xticklabels(), rotation=60, ha="right", rotation_mode="anchor", fontsize=8)
+        if key == "mse_px2":
+            ax.set_yscale("log")
+            floor = next(iter(summary["variants"].values())).get("noise_floor")
+            if floor:
+                ax.axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
+                ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{summary['data']} faces: {summary['trials']}, landmarks {summary['landmarks']}")
+    return _save(fig, path)
+
+
+def _sweep_plot(summary, name, key, path, xlog, with_subsets):
+    plt = _plt()
+    groups = _groups(summary)
+    if groups == [None]:
+        per = summary["sweeps"][name]
+    else:  # one line per variant and group
+        per = {f"{v} ({g})": items for g in groups
+               for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
+    synthetic = summary["data"] == "synthetic"
+    n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
+    ax_i = 0
+    if with_subsets:
+        ax = axes[ax_i]
+        ax_i += 1
+        items = next(iter(per.values()))
+        ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
+                                            for it in items], "o-k")
+        ax.set_title("number of subsets (SU + AU)")
+    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"),
+              ("e_flip_trial_fraction", "faces with a flip")]
+    if synthetic:
+        panels.append(("vertex_mse", "vertex MSE (model units²)"))
+    for metric, title in panels:
+        ax = axes[ax_i]
+        ax_i += 1
+        for v, items in per.items():
+            xs = [it[key] for it in items]
+            ys = [np.nan if it[metric] is None else it[metric] for it in items]
+            ax.plot(xs, ys, "o-", label=v)
+        if metric == "mse_px2" and synthetic and name != "noise":
+            fl = per[next(iter(per))][0].get("noise_floor")
+            if fl:
+                ax.axhline(fl, color="grey", ls="--", lw=1, label="noise floor")
+        if metric == "mse_px2" and synthetic and name == "noise":
+            items = next(iter(per.values()))
+            ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
+                    label="noise floor")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        if xlog:
+            ax.set_xscale("log")
+    for ax in axes:
+        ax.set_xlabel(key.replace("_px", " (px)").replace("lambda_t", "λ_t").replace("lambda_c", "λ_c"))
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_lambda_t(summary: dict, path: Path) -> Path:
+    """The λ_t sweep: MSE, mean ``E_flip``, fraction of faces with a flip (and vertex MSE)."""
+    return _sweep_plot(summary, "lambda_t", "lambda_t", path, True, False)
+
+
+def plot_lambda_c(summary: dict, path: Path) -> Path:
+    """The λ_c sweep: number of subsets, MSE, ``E_flip`` (and vertex MSE)."""
+    return _sweep_plot(summary, "lambda_c", "lambda_c", path, False, True)
+
+
+def plot_noise(summary: dict, path: Path) -> Path:
+    """MSE (with the noise floor), ``E_flip`` and vertex MSE against the pixel noise."""
+    return _sweep_plot(summary, "noise", "noise_px", path, False, False)
+
+
+def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S", "DLT-S-lambda")) -> Path:
+    """Per-face MSE and ``E_flip`` of A-WP, DLT-S and DLT-S-λ (the paper's Fig. 5), faces in
+    order of DLT-S-λ's MSE."""
+    plt = _plt()
+    per = _main_records(records, summary)
+    variants = [v for v in variants if v in per]
+    ref = per.get("DLT-S-lambda") or per[variants[0]]
+    order = np.argsort([r.mse_px2 if r.ok else np.inf for r in ref], kind="stable")
+    named = len(order) <= 40  # few faces (real data): name each one
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.8 if named else 6), sharex=True)
+    for v in variants:
+        recs = per[v]
+        for ax, key in zip(axes, ("mse_px2", "e_flip")):
+            ys = np.array([getattr(recs[i], key) if recs[i].ok else np.nan for i in order], dtype=float)
+            ax.plot(np.arange(len(order)), ys, ".-", lw=0.8, ms=3, label=v)
+    axes[0].set_ylabel("MSE (px²)")
+    axes[0].set_yscale("log")
+    axes[1].set_ylabel("E_flip")
+    axes[1].set_xlabel("face (sorted by DLT-S-λ MSE)")
+    if named:
+        axes[1].set_xticks(np.arange(len(order)))
+        axes[1].set_xticklabels([f"{ref[i].face_name}" + ("" if ref[i].group in ("synthetic", "annotated")
+                                                          else f" ({ref[i].group})") for i in order],
+                                rotation=45, ha="right", fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------
+# Files
+# ------------------------------------------------------------------------------------------
+
+def records_csv(records) -> str:
+    """All records as CSV text (one row per face and fit configuration)."""
+    from dataclasses import fields
+
+    from candidefit.evaluation.protocol.protocol import FitRecord
+
+    names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for r in records:
+        w.writerow(["" if getattr(r, n) is None else getattr(r, n) for n in names])
+    return buf.getvalue()
+
+
+def _protocol(summary: dict) -> str:
+    cfg = summary["config"]
+    lines = [f"- data: **{summary['data']}**, {summary['trials']} faces, seed {summary['seed']}, "
+             f"landmark scheme `{summary['landmarks']}`",
+             f"- λ_t = {summary['lambda_t']:g} (variants with the prior), λ_c = {summary['lambda_c']:g}"]
+    if summary["data"] == "synthetic":
+        syn = cfg["synthetic"]
+        active = "all" if syn["active_action_units"] is None else syn["active_action_units"]
+        lines += [
+            f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
+            f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
+            f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
+            "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
+            f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
+            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, offset ±{syn['offset_range']:g}; "
+            f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
+        ]
+    else:
+        lines.append(f"- images: `{cfg['images']}`")
+        for g, block in (summary.get("groups") or {}).items():
+            what = {"annotated": "the `.pts` annotation beside an image",
+                    "dlib": "every face dlib detects, its 68 landmarks"}.get(g, g)
+            lines.append(f"- group `{g}` ({what}): {len(block['faces'])} faces: {', '.join(block['faces'])}")
+    for w in summary.get("warnings") or []:
+        lines.append(f"- warning: {w}")
+    lines.append(f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
+                 f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)")
+    return "\n".join(lines)
+
+
+def markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
+    """The Markdown report of a run (``plots``: name -> relative PNG path)."""
+    plots = plots or {}
+    parts = [f"# candidefit evaluation: {summary['data']} faces", ""]
+    if command:
+        parts += ["```", command, "```", ""]
+    parts += ["## Protocol", "", _protocol(summary), ""]
+    groups = _groups(summary)
+    blocks = [(None, summary)] if groups == [None] else [(g, {**summary, **summary["groups"][g]}) for g in groups]
+    for g, block in blocks:
+        parts += ["## Variants" + ("" if g is None else f": group `{g}` ({len(block['faces'])} faces)"), ""]
+        h, rows = main_table(block)
+        parts += [markdown_table(h, rows), ""]
+        parts += _comparison_lines(block)
+    parts += ["Columns: `mse_px2` the paper's MSE (mean over faces); `×floor` its ratio to the noise "
+              "floor (the true model's MSE against the noisy points); `faces flipped` the fraction of "
+              "faces with `E_flip > 0`; AU/SU estimated action/shape units; `vertex_mse` mean squared 3D "
+              "error of all used vertices after a similarity alignment (model units²); SU/AU err the "
+              "RMS parameter error as vertex displacement (model units).", ""]
+    neutral = next((v.get("neutral_vertex_mse") for v in summary["variants"].values()
+                    if v.get("neutral_vertex_mse") is not None), None)
+    if neutral is not None:
+        parts += [f"Reference: the undeformed mean face has `vertex_mse` {_fmt(neutral)} "
+                  "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
+    if "boxplots" in plots:
+        parts += [f"![MSE and E_flip per variant]({plots['boxplots']})", ""]
+    if "per_face" in plots:
+        parts += [f"![per-face MSE and E_flip]({plots['per_face']})", ""]
+    est = summary.get("estimable")
+    if est:
+        parts += ["## Estimable parameters", "",
+                  markdown_table(["scheme", "pairs", "action units", "shape units", "subsets (SU+AU)"],
+                                 [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
+                                   f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
+                  "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
+    for name in ("lambda_t", "lambda_c", "noise"):
+        title = {"lambda_t": "λ_t sweep", "lambda_c": "λ_c sweep", "noise": "Noise sweep"}[name]
+        tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
+        if not any(t for _, t in tables):
+            continue
+        parts += [f"## {title}", ""]
+        for g, t in tables:
+            if t:
+                parts += ([] if g is None else [f"Group `{g}`:", ""]) + [markdown_table(*t), ""]
+        if name in plots:
+            parts += [f"![{title}]({plots[name]})", ""]
+    return "\n".join(parts)
+
+
+def _comparison_lines(block: dict) -> list[str]:
+    """The paper's headline comparison DLT-S-λ against A6-WP, as Markdown lines."""
+    comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
+    if not comp:
+        return []
+    base, ours = block["variants"]["A6-WP"], block["variants"]["DLT-S-lambda"]
+    return ["**DLT-S-λ against A6-WP:**", "",
+            f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
+            f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
+            f"- mean E_flip {_fmt(base['e_flip_mean'])} → {_fmt(ours['e_flip_mean'])} "
+            f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
+            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
+            f"{comp['faces_compared']} faces", ""]
+
+
+def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
+    """Write report.md, results.json, records.csv and the PNG plots into ``out_dir``.
+
+    Parameters
+    ----------
+    result : EvaluationResult
+    out_dir : path
+        Created if missing.
+    command : str, optional
+        The command line that produced the run (quoted in the report).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    if result.summary.get("data") == "muct":
+        return write_muct_report(result, out_dir, command)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s, recs = result.summary, result.records
+    written = []
+    plots = {}
+    written.append(plot_boxplots(recs, s, out / "boxplots.png"))
+    plots["boxplots"] = "boxplots.png"
+    if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
+        written.append(plot_per_face(recs, s, out / "per_face.png"))
+        plots["per_face"] = "per_face.png"
+    sweeps = s.get("sweeps", {})
+    for name, fn in (("lambda_t", plot_lambda_t), ("lambda_c", plot_lambda_c), ("noise", plot_noise)):
+        if sweeps.get(name):
+            written.append(fn(s, out / f"{name}.png"))
+            plots[name] = f"{name}.png"
+    written.append(atomic_write_text(out / "report.md", markdown_report(s, plots, command)))
+    from candidefit.fit.result import _clean
+
+    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
+    return written
+
+
+# ------------------------------------------------------------------------------------------
+# MUCT (candidefit evaluate --data muct)
+# ------------------------------------------------------------------------------------------
+
+def _pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.3g}%"
+
+
+def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """The MUCT tables by title: the paper's protocol beside the paper, all faces (distribution
+    and consistency), the frontal faces, MSE and folded faces per camera, the targets."""
+    out = {}
+    pp = summary["paper_protocol"]
+    rows = []
+    for v, s in pp["variants"].items():
+        paper = [("–" if x is None else f"{x:g}") for x in (s["paper_mse_px2"], s["paper_e_flip_mean"])]
+        rows.append([v, _fmt(s["mse_px2"]), paper[0], _fmt(s["e_flip_mean"]),
+                     paper[1], _pct(s["e_flip_trial_fraction"]),
+                     _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
+                     f"{s['failed']}/{pp['faces']}"])
+    est = pp["estimable"]
+    rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
+                 f"{est['shape_units']} (paper 12)", ""])
+    out[f"paper protocol: {pp['faces']} frontal faces (paper: 104)"] = (
+        ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
+    rows = []
+    for v, s in summary["variants"].items():
+        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]),
+                     _fmt(s["e_flip_mean"]), _fmt(s["e_flip_p90"]), _pct(s["e_flip_trial_fraction"]),
+                     _fmt(s["identity_icc"]), _fmt(s["identity_within_over_between"]),
+                     _fmt(s["rig_yaw_sd_deg"]), _fmt(s["rig_pitch_sd_deg"]),
+                     _fmt(s["mirror_yaw_deg_median"]), _fmt(s["time_ms_median"]), f"{s['failed']}/{s['faces']}"])
+    out[f"all {summary['faces']} faces ({summary['subset']})"] = (
+        ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
+         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"], rows)
+    fr = summary["frontal"]
+    if fr["faces"] and fr["faces"] != summary["faces"]:
+        rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
+                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"]
+                for v, s in fr["variants"].items()]
+        out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
+            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
+    cams = summary["cameras"]
+    if cams:
+        heads = [f"{c} ({b['faces']})" for c, b in cams.items()]
+        rows = [[v] + [_fmt(cams[c]["variants"][v]["mse_px2"]) + " / " + _fmt(cams[c]["variants"][v]["mse_px2_median"])
+                       for c in cams] for v in summary["variants"]]
+        out["MSE px² per camera (mean / median; faces)"] = (["variant"] + heads, rows)
+        rows = [[v] + [_pct(cams[c]["variants"][v]["e_flip_trial_fraction"]) + " / "
+                       + _fmt(cams[c]["variants"][v]["e_flip_mean"]) for c in cams] for v in summary["variants"]]
+        out["faces folded per camera (fraction / mean e_flip)"] = (["variant"] + heads, rows)
+    tg = summary.get("targets") or {}
+    if tg:
+        rows = []
+        def show(k, x):
+            if isinstance(x, dict):
+                return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
+            if isinstance(x, str) or x is None:
+                return "–" if x is None else x
+            if k.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
+                return f"{100 * x:.2f}%"
+            if k.startswith("time"):
+                return f"{x:.0f} s"
+            return _fmt(x)
+
+        for k, t in tg.items():
+            rows.append([k, show(k, t["value"]), show(k, t["bound"]),
+                         "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
+        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
+    return out
+
+
+def _muct_records(records, summary):
+    return {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
+
+
+def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
+    """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
+    plt = _plt()
+    per = _muct_records(records, summary)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
+        ax.boxplot(data, tick_labels=list(per), showmeans=True, whis=(5, 95), flierprops={"markersize": 2})
+        ax.set_title(title + ", whiskers 5-95%")
+        ax.tick_params(axis="x", rotation=45)
+        if key == "mse_px2":
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"MUCT: {summary['faces']} faces ({summary['subset']}), scheme muct68")
+    return _save(fig, path)
+
+
+def plot_muct_cameras(summary: dict, path: Path) -> Path:
+    """Per camera and variant: median MSE and the fraction of faces folded."""
+    plt = _plt()
+    cams = summary["cameras"]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
+    xs = np.arange(len(cams))
+    for v in summary["variants"]:
+        med = [cams[c]["variants"][v]["mse_px2_median"] for c in cams]
+        fold = [cams[c]["variants"][v]["e_flip_trial_fraction"] for c in cams]
+        axes[0].plot(xs, [np.nan if m is None else m for m in med], marker="o", label=v)
+        axes[1].plot(xs, [np.nan if f is None else 100 * f for f in fold], marker="o", label=v)
+    for ax, title in ((axes[0], "median MSE (px²)"), (axes[1], "faces folded (%)")):
+        ax.set_xticks(xs, [f"camera {c}" for c in cams])
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[1].legend(fontsize=7, ncol=2)
+    fig.suptitle("MUCT per camera (a frontal; each camera with its mirrored copies)")
+    return _save(fig, path)
+
+
+def plot_muct_consistency(summary: dict, path: Path) -> Path:
+    """Identity ICC, rig yaw SD per camera pair and mirror yaw disagreement, per variant."""
+    plt = _plt()
+    variants = list(summary["variants"])
+    cons = summary["consistency"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
+    xs = np.arange(len(variants))
+    icc = [summary["variants"][v]["identity_icc"] for v in variants]
+    axes[0].bar(xs, [np.nan if x is None else x for x in icc])
+    axes[0].set_title("identity: mean ICC of the shape units (higher = better)")
+    axes[0].set_ylim(0, 1)
+    pairs = sorted({p for v in variants for p in cons[v]["rig"]["pairs"]})
+    w = 0.8 / max(len(pairs), 1)
+    for k, pname in enumerate(pairs):
+        sd = [cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants]
+        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, [np.nan if x is None else x for x in sd], w, label=pname)
+    axes[1].set_title("rig: SD of yaw(camera) − yaw(a) over subjects (°)")
+    if pairs:
+        axes[1].legend(fontsize=7)
+    my = [summary["variants"][v]["mirror_yaw_deg_median"] for v in variants]
+    axes[2].bar(xs, [np.nan if x is None else max(x, 1e-6) for x in my])
+    axes[2].set_yscale("log")
+    axes[2].axhline(1.0, color="grey", ls="--", lw=1)
+    axes[2].set_title("mirror: median |yaw + yaw(mirror)| (°)")
+    for ax in axes:
+        ax.set_xticks(xs, variants, rotation=45, ha="right")
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _load_line(summary: dict) -> str:
+    """How busy the machine was: CPU time of the run and the load average, if recorded."""
+    cpu, load = summary.get("cpu_time_s"), summary.get("load_average") or {}
+    out = "" if cpu is None else f"; CPU time {cpu:.0f} s (this process and its workers)"
+    if load.get("start") is not None:
+        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} "
+                "at the end")
+    return out
+
+
+def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
+    """The Markdown report of a MUCT run."""
+    plots = plots or {}
+    pp = summary["paper_protocol"]
+    parts = ["# candidefit evaluation: MUCT faces", ""]
+    if command:
+        parts += ["```", command, "```", ""]
+    parts += ["## Protocol", "",
+              f"- file `{summary['muct']}`: {summary['rows']} rows, {summary['skipped']} skipped, "
+              f"{summary['faces']} faces run (subset `{summary['subset']}`)",
+              "- scheme `muct68` (docs/landmarks.md); each face fitted with the pairs of its available "
+              "points only (a point at 0,0 is left out); images 480 × 640; contour `dynamic`",
+              f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",
+              f"- paper protocol: {pp['selection']}",
+              f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
+              f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)"
+              + _load_line(summary)]
+    parts += [f"- skipped: {w}" for w in summary["skipped_rows"]]
+    parts.append("")
+    for title, (h, rows) in muct_tables(summary).items():
+        parts += [f"## {title[0].upper() + title[1:]}", "", markdown_table(h, rows), ""]
+        if title.startswith("paper protocol") and pp.get("reduction"):
+            red = pp["reduction"]
+            parts += [f"A6-WP → DLT-S-λ: MSE {_fmt(red['mse_px2'][0])} → {_fmt(red['mse_px2'][1])} px² "
+                      f"({_fmt(red['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, "
+                      f"{_fmt(red['paper_mse_reduction_pct'])}% lower), mean e_flip {_fmt(red['e_flip_mean'][0])} → "
+                      f"{_fmt(red['e_flip_mean'][1])} (paper 19.68 → 1.05).", ""]
+    parts += ["Columns: MSE the paper's mean squared landmark error (px²) per face, its mean, median and "
+              "90th percentile; `folded` the fraction of faces with e_flip > 0; ICC the mean over the shape "
+              "units of the intraclass correlation over subjects (between-subject variance over total), "
+              "σw/σb the median within-subject spread relative to the spread across subjects; rig SD the "
+              "standard deviation over subjects and sessions of yaw (pitch) of camera b-e minus camera a, "
+              "mean over the four pairs; mirror Δyaw the median over face/mirror pairs of the absolute "
+              "yaw + yaw′ (a face's yaw and its mirror's should cancel).", ""]
+    for key, label in (("distributions", "MSE and e_flip per variant"), ("cameras", "per camera"),
+                       ("consistency", "consistency measures")):
+        if key in plots:
+            parts += [f"![{label}]({plots[key]})", ""]
+    d = summary["variants"].get("DLT-S-lambda")
+    if d:
+        parts += ["## Worst faces (DLT-S-lambda)", "",
+                  "By MSE: " + ", ".join(f"`{w['name']}` {_fmt(w['mse_px2'])} px² (e_flip {w['e_flip']})"
+                                         for w in d["worst_mse_faces"]), "",
+                  "Folded: " + (", ".join(f"`{w['name']}` e_flip {w['e_flip']}" for w in d["most_folded_faces"])
+                                or "none"), ""]
+    cons = summary["consistency"].get("DLT-S-lambda")
+    if cons:
+        rows = [[k, str(p["shots"]), _fmt(p["yaw_diff_mean_deg"]), _fmt(p["yaw_diff_sd_deg"]),
+                 _fmt(p["pitch_diff_mean_deg"]), _fmt(p["pitch_diff_sd_deg"])] for k, p in cons["rig"]["pairs"].items()]
+        if rows:
+            parts += ["## Rig consistency (DLT-S-lambda)", "",
+                      markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"], rows), ""]
+        rows = [[n, _fmt(u["icc"]), _fmt(u["within_over_between"]), str(u["faces"])]
+                for n, u in cons["identity"]["units"].items()]
+        if rows:
+            parts += ["## Identity consistency per shape unit (DLT-S-lambda)", "",
+                      markdown_table(["shape unit", "ICC", "σw/σb", "faces"], rows), ""]
+        m = cons["mirror"]
+        parts += ["## Mirror consistency (DLT-S-lambda)", "",
+                  f"{m['faces']} face/mirror pairs: median |yaw + yaw′| {_fmt(m['yaw_deg_median'])}° "
+                  f"(90th percentile {_fmt(m['yaw_deg_p90'])}°), |roll + roll′| {_fmt(m['roll_deg_median'])}°, "
+                  f"|pitch − pitch′| {_fmt(m['pitch_deg_median'])}°; parameter disagreement (RMS, as vertex "
+                  f"displacement in model units) shape {_fmt(m['shape_rms_median'])}, animation "
+                  f"{_fmt(m['animation_rms_median'])}. Left/right unit pairs: "
+                  + ", ".join(f"{a} ↔ {b}" for a, b in summary["mirror_units"]["animation_pairs"]), ""]
+    return "\n".join(parts)
+
+
+def write_muct_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
+    """The MUCT counterpart of :func:`write_report`: report.md, results.json, records.csv and
+    the plots ``distributions.png``, ``cameras.png``, ``consistency.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s, recs = result.summary, result.records
+    written, plots = [], {}
+    written.append(plot_muct_distributions(recs, s, out / "distributions.png"))
+    plots["distributions"] = "distributions.png"
+    if s["cameras"]:
+        written.append(plot_muct_cameras(s, out / "cameras.png"))
+        plots["cameras"] = "cameras.png"
+    written.append(plot_muct_consistency(s, out / "consistency.png"))
+    plots["consistency"] = "consistency.png"
+    written.append(atomic_write_text(out / "report.md", muct_markdown_report(s, plots, command)))
+    from candidefit.fit.result import _clean
+
+    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
+    return written

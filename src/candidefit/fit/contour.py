@@ -1,0 +1,169 @@
+"""Correspondences of the jaw-line (contour) landmarks: fixed vertices, or points on the
+projected model outline (the dynamic contour, as in eos).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from candidefit.model.wfm.candide import CandideModel
+
+if TYPE_CHECKING:
+    from candidefit.fit.setup import FitSetup
+
+__all__ = [
+    "projected_outline",
+    "silhouette_points",
+]
+
+def _outline_edges(model: CandideModel) -> np.ndarray:
+    """Edges on which a jaw-line landmark may slide: the mesh boundary below the eyes and every
+    interior edge of the cheeks and jaw (silhouette candidates), as vertex pairs (E, 2)."""
+    T = model.triangles
+    E = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
+    u, inv, counts = np.unique(E, axis=0, return_inverse=True, return_counts=True)
+    v = model.vertices
+    low = (v[u[:, 0], 1] < 0.35) & (v[u[:, 1], 1] < 0.35)
+    # exclude the mouth opening and the lips: keep edges away from the mouth's x-range or
+    # on the outer boundary
+    mid = np.abs(v[u, 0]).max(axis=1) > 0.3
+    outer = (counts == 1) & ~((np.abs(v[u[:, 0], 1] + 0.461) < 1e-6) & (np.abs(v[u[:, 1], 1] + 0.461) < 1e-6))
+    keep = low & (outer | mid)
+    return u[keep]
+
+
+# ------------------------------------------------------------------------------------------
+# Correspondences: model points X_k = (1 − t_k)·v[i0_k] + t_k·v[i1_k]
+# ------------------------------------------------------------------------------------------
+
+@dataclass
+class _Corr:
+    i0: np.ndarray
+    i1: np.ndarray
+    t: np.ndarray
+
+    def copy(self) -> _Corr:
+        return _Corr(self.i0.copy(), self.i1.copy(), self.t.copy())
+
+    def points_and_basis(self, setup: FitSetup, p: np.ndarray):
+        """Model points X (n, 3) at parameters p and their basis B_I (n, 3, K): X = X̄ + B_I·p."""
+        w0 = (1.0 - self.t)[:, None, None]
+        w1 = self.t[:, None, None]
+        B = w0 * setup.basis[self.i0] + w1 * setup.basis[self.i1]
+        Xbar = w0[:, :, 0] * setup.model.vertices[self.i0] + w1[:, :, 0] * setup.model.vertices[self.i1]
+        return Xbar + B @ p, B
+
+
+def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """Nearest point of each segment (a_j, b_j) to each query q_i: distances² (Q, E) and t (Q, E)."""
+    ab = b - a  # (E, 2)
+    denom = np.maximum(ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-12)
+    dx = q[:, 0:1] - a[None, :, 0]  # (Q, E)
+    dy = q[:, 1:2] - a[None, :, 1]
+    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / denom, 0.0, 1.0)
+    ex = dx - t * ab[:, 0]
+    ey = dy - t * ab[:, 1]
+    return ex * ex + ey * ey, t
+
+
+def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: np.ndarray, vertex_indices: np.ndarray,
+                        contour: np.ndarray):
+    """Static part of the dynamic contour: the outline vertices, the edges in their numbering,
+    and which edges each contour point may slide on (those on its side of the face; the chin
+    point, near x = 0, may use all)."""
+    ov, local = np.unique(outline_edges, return_inverse=True)
+    idx = np.flatnonzero(contour)
+    side_v = model.vertices[vertex_indices[idx], 0]
+    edge_x = model.vertices[outline_edges].mean(axis=1)[:, 0]
+    allowed = (np.sign(side_v)[:, None] * edge_x[None, :] >= -0.05) | (np.abs(side_v)[:, None] < 0.05)
+    return idx, ov, local.reshape(-1, 2), allowed, model.vertices[ov], np.ascontiguousarray(basis[ov])
+
+
+def projected_outline(setup: FitSetup, camera, p: np.ndarray):
+    """The model outline (the jaw-line candidate edges of :func:`_outline_edges`) projected
+    by ``camera`` at parameters ``p``.
+
+    Returns
+    -------
+    idx : ndarray
+        Positions (in the setup's pairs) of the contour points.
+    ov : ndarray
+        The outline's vertices; ``E`` numbers them.
+    E : ndarray (E, 2)
+        The outline edges, as indices into ``ov``.
+    allowed : ndarray of bool (len(idx), E)
+        Which edges each contour point may lie on (its side of the face).
+    x2 : ndarray (len(ov), 2)
+        The projected outline vertices, pixels.
+    """
+    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
+    return idx, ov, E, allowed, camera.project(v_bar_o + basis_o @ p)
+
+
+def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Dynamic contour: match each jaw-line point to the nearest point of the projected outline
+    (point-to-segment over the outline edges on its side of the face), as eos does.
+
+    Returns the indices of the correspondences that were updated."""
+    if setup.contour_candidates[0].size == 0:
+        return setup.contour_candidates[0]
+    idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
+    d2, t = _point_to_segments(f[idx], x2[E[:, 0]], x2[E[:, 1]])
+    d2 = np.where(allowed, d2, np.inf)
+    best = np.argmin(d2, axis=1)
+    i0, i1, tb = ov[E[best, 0]], ov[E[best, 1]], t[np.arange(idx.size), best]
+    moved = (i0 != corr.i0[idx]) | (i1 != corr.i1[idx]) | (np.abs(tb - corr.t[idx]) > 1e-9)
+    idx = idx[moved]
+    corr.i0[idx], corr.i1[idx], corr.t[idx] = i0[moved], i1[moved], tb[moved]
+    return idx
+
+
+def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Where the jaw-line points lie on the projected outline of the face (its silhouette).
+
+    For each contour point, the ray from the projected face ``centre`` through the projection
+    of the point's own vertex is followed outwards; the point is the farthest crossing of that
+    ray with the projected outline (:func:`projected_outline`, the edges the point may lie on),
+    i.e. where the ray leaves the face. Without a crossing it stays at its vertex.
+
+    Parameters
+    ----------
+    setup : FitSetup
+    camera
+        Projects model points (N, 3) to pixels.
+    p : ndarray (K,)
+        The parameters ``[s; a]`` of the face.
+    centre : ndarray (2,)
+        The face centre in the image, pixels.
+
+    Returns
+    -------
+    ndarray (len(idx), 2)
+        The silhouette points of the setup's contour points (in the order of
+        ``projected_outline(...)[0]``), pixels.
+    """
+    idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
+    if idx.size == 0:
+        return np.zeros((0, 2))
+    v = setup.model.vertices[setup.vertex_indices[idx]] + setup.basis[setup.vertex_indices[idx]] @ p
+    q = camera.project(v)  # the contour vertices themselves
+    d = q - centre  # ray directions (L, 2)
+    a, b = x2[E[:, 0]], x2[E[:, 1]]
+    ab = b - a  # (E, 2)
+    # centre + s·d = a + u·ab: solve for (s, u) per ray and edge (Cramer's rule)
+    det = d[:, None, 0] * (-ab[None, :, 1]) - d[:, None, 1] * (-ab[None, :, 0])  # (L, E)
+    rx, ry = a[None, :, 0] - centre[0], a[None, :, 1] - centre[1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (rx * (-ab[None, :, 1]) - ry * (-ab[None, :, 0])) / det
+        u = (d[:, None, 0] * ry - d[:, None, 1] * rx) / det
+    hit = allowed & np.isfinite(s) & (np.abs(det) > 1e-12) & (u >= 0.0) & (u <= 1.0) & (s > 0.0)
+    s = np.where(hit, s, -np.inf)
+    best = np.argmax(s, axis=1)
+    s_best = s[np.arange(idx.size), best]
+    far = np.isfinite(s_best) & (s_best > 1.0)
+    out = q.copy()
+    out[far] = centre + s_best[far, None] * d[far]
+    return out

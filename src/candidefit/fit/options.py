@@ -1,0 +1,265 @@
+"""The methods (:data:`METHODS`) and the options of a fit (:class:`FitOptions`), validated in
+one place.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.fit.prior import PRIORS
+from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+
+__all__ = [
+    "Method",
+    "METHODS",
+    "A6_UNITS",
+    "CONTOUR_MODES",
+    "FitOptions",
+]
+
+#: The six action unit vectors of the usual practice (Ahlberg & Forchheimer 2003).
+A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
+#: Treatments of the sliding jaw-line (contour) landmarks.
+CONTOUR_MODES = ("fixed", "exclude", "dynamic")
+CAMERAS = ("projective", "pinhole", "weak", "linear")
+LAMBDA_T_DEFAULT = 10.0
+#: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
+#: float64 can resolve (the paper used 0.1 to 100).
+LAMBDA_T_MAX = 1e6
+#: Caps of ``max_iterations`` and ``sweeps`` (the defaults are 100 and 1).
+MAX_ITERATIONS_MAX = 100_000
+SWEEPS_MAX = 100
+
+
+@dataclass(frozen=True)
+class Method:
+    """A fitting procedure.
+
+    Attributes
+    ----------
+    name : str
+    camera : {'projective', 'pinhole', 'weak', 'linear'}
+        ``linear`` is Ahlberg's Eq. 5 (linearised rotation, orthographic).
+    subsets : bool
+        Estimate the correlation subsets ``U_k`` in turn (else all parameters in one block).
+    prior : bool
+        Add the topology-preserving prior ``λ_t·g`` (Eq. 9).
+    action_units : {'estimable', 'a6'}
+        Which action parameters may be estimated.
+    joint : bool
+        Ahlberg's scheme: camera and parameters in one joint solve, then again with the shape
+        fixed (instead of alternating camera and parameter steps).
+    """
+
+    name: str
+    camera: str
+    subsets: bool
+    prior: bool
+    action_units: str = "estimable"
+    joint: bool = False
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("A", "linear", False, False, "estimable", True),
+    Method("A6", "linear", False, False, "a6", True),
+    Method("A-WP", "weak", False, False, "estimable", True),
+    Method("A6-WP", "weak", False, False, "a6", True),
+    Method("WP-S", "weak", True, False),
+    Method("DLT", "projective", False, False),
+    Method("DLT-S", "projective", True, False),
+    Method("DLT-lambda", "projective", False, True),
+    Method("DLT-S-lambda", "projective", True, True),
+)}
+_ALIASES = {"dlt-s-λ": "DLT-S-lambda", "dlt-λ": "DLT-lambda"}
+
+
+def get_method(name: str | Method) -> Method:
+    """Look a method up by name (case-insensitive; ``λ`` may stand for ``lambda``)."""
+    if isinstance(name, Method):
+        return name
+    if not isinstance(name, str):
+        raise InputError(f"method must be a method name, got {name!r}", param="method")
+    key = _ALIASES.get(name.lower(), name)
+    for n, m in METHODS.items():
+        if n.lower() == key.lower():
+            return m
+    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """Options of :func:`fit_landmarks`.
+
+    Attributes
+    ----------
+    method : str
+        A key of :data:`METHODS` (default ``DLT-S-lambda``).
+    camera : str, optional
+        Override the method's camera: ``projective``, ``pinhole`` (calibrated; its pose is the
+        head pose) or ``weak``.
+    lambda_t : float
+        Weight of the prior (the paper found 10 best of 0.1, 1, 10, 100), in [0, 1e6]. Only
+        used by methods with a prior.
+    lambda_c : float
+        Correlation threshold of the subsets, in (0, 1].
+    correlation : {'restricted', 'full'}
+        Correlate the rows of the feature-point vertices only (default), or the full columns.
+    contour : {'fixed', 'exclude', 'dynamic'}
+        How the jaw-line landmarks correspond: fixed vertices (the paper), left out, or matched
+        to the nearest point of the projected model outline at every iteration.
+    focal_length : float, optional
+        Pinhole focal length in pixels; estimated when None, and then kept within
+        :data:`candidefit.fit.checks.FOCAL_RANGE` × max(width, height) (a bound reached is a
+        ``camera_degenerate`` warning).
+    principal_point : (float, float), optional
+        Pinhole principal point; default the image centre.
+    max_iterations : int
+        Cap on the outer (camera ↔ subsets) iterations (1 to 100 000).
+    tol : float
+        Stop when the cost decreases by less than ``tol`` times its value in one outer
+        iteration (and, with the prior on, no triangle is folded).
+    sweeps : int
+        Passes over the subsets per linearisation (default 1; more passes move towards the
+        joint solution and were measured to raise the 3D error).
+    prior : str
+        Which topology prior ``g`` the methods with a prior add (a key of
+        :data:`candidefit.fit.prior.PRIORS`): ``normals`` is the paper's Eq. 9,
+        ``area-normals`` Eq. 9 weighted by the neutral triangle areas, ``turn-hinge`` a
+        penalty only on normals turned past ``prior_angle``, ``normals-hinge`` Eq. 9 plus that
+        penalty weighted by ``prior_hinge_weight`` (see docs/estimator.md).
+    prior_angle : float, optional
+        The free turn ``θ₀`` (degrees, in (0, 90]) of the hinge priors (None: the prior's
+        default).
+    prior_hinge_weight : float, optional
+        ``β`` of ``normals-hinge`` (None: its default).
+    lambda_floor : float, optional
+        λ_t continuation: once the fit has converged with no folded triangle, divide the prior
+        weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
+        ``lambda_t``); the last converged fold-free state is returned, and
+        ``FitResult.lambda_t_effective`` is the weight it was fitted with. None: the fixed
+        weight ``lambda_t`` (the paper).
+    scale_invariant : bool
+        Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
+        whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
+        paper's MUCT faces); for a face of radius ρ the weight used is ``λ_t·(ρ/50)²``
+        (:func:`effective_lambda`). With False, ``λ_t`` weighs pixels² directly, as in Eq. 10.
+    camera_in_blocks : bool
+        Refine the camera together with every subset (default). With False the camera is only
+        re-estimated in its own step (the DLT for the projective camera), as in the paper; the
+        joint refinement converges in far fewer outer iterations (see docs/estimator.md).
+    """
+
+    method: str = "DLT-S-lambda"
+    camera: str | None = None
+    lambda_t: float = LAMBDA_T_DEFAULT
+    lambda_c: float = LAMBDA_C_DEFAULT
+    correlation: str = "restricted"
+    contour: str = "dynamic"
+    focal_length: float | None = None
+    principal_point: tuple[float, float] | None = None
+    max_iterations: int = 100
+    tol: float = 3e-2
+    camera_in_blocks: bool = True
+    sweeps: int = 1
+    scale_invariant: bool = True
+    prior: str = "normals"
+    prior_angle: float | None = None
+    prior_hinge_weight: float | None = None
+    lambda_floor: float | None = None
+
+    def validated(self) -> FitOptions:
+        """The options with the method's canonical name; :class:`InputError` naming the first
+        bad option (``param`` = its name)."""
+        m = get_method(self.method)
+        if self.camera is not None and self.camera not in ("projective", "pinhole", "weak"):
+            raise InputError(f"camera must be projective, pinhole or weak, got {self.camera!r}", param="camera")
+        lam = _real_option(self.lambda_t, "lambda_t")
+        if not (0.0 <= lam <= LAMBDA_T_MAX):
+            raise InputError(f"lambda_t must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_t!r}",
+                             param="lambda_t")
+        lc = _real_option(self.lambda_c, "lambda_c")
+        if not (0.0 < lc <= 1.0):
+            raise InputError(f"lambda_c must be in (0, 1], got {self.lambda_c!r}", param="lambda_c")
+        if self.correlation not in ("restricted", "full"):
+            raise InputError(f"correlation must be 'restricted' or 'full', got {self.correlation!r}",
+                             param="correlation")
+        if self.contour not in CONTOUR_MODES:
+            raise InputError(f"contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}",
+                             param="contour")
+        focal = self.focal_length
+        if focal is not None:
+            focal = _real_option(focal, "focal_length")
+            if not focal > 0:
+                raise InputError(f"focal_length must be a positive number of pixels, got {self.focal_length!r}",
+                                 param="focal_length")
+        pp = self.principal_point
+        if pp is not None:
+            try:
+                pp = tuple(_real_option(v, "principal_point") for v in pp)
+            except TypeError:
+                pp = ()
+            if len(pp) != 2:
+                raise InputError(f"principal_point must be two numbers (x, y) in pixels, got {self.principal_point!r}",
+                                 param="principal_point")
+        for name, hi in (("max_iterations", MAX_ITERATIONS_MAX), ("sweeps", SWEEPS_MAX)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= hi):
+                raise InputError(f"{name} must be a whole number in [1, {hi}], got {v!r}", param=name)
+        tol = _real_option(self.tol, "tol")
+        if not (0.0 <= tol < 1.0):
+            raise InputError(f"tol must be a number in [0, 1), got {self.tol!r}", param="tol")
+        if self.prior not in PRIORS:
+            raise InputError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}", param="prior")
+        angle = self.prior_angle
+        if angle is not None:
+            angle = _real_option(angle, "prior_angle")
+            if not (0.0 < angle <= 90.0):
+                raise InputError(f"prior_angle must be in (0, 90] degrees, got {self.prior_angle!r}",
+                                 param="prior_angle")
+        hinge, floor = self.prior_hinge_weight, self.lambda_floor
+        if hinge is not None:
+            hinge = _real_option(hinge, "prior_hinge_weight")
+            if not hinge >= 0:
+                raise InputError(f"prior_hinge_weight must be a finite number >= 0, got {self.prior_hinge_weight!r}",
+                                 param="prior_hinge_weight")
+        if floor is not None:
+            floor = _real_option(floor, "lambda_floor")
+            if not (0.0 <= floor <= LAMBDA_T_MAX):
+                raise InputError(f"lambda_floor must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_floor!r}",
+                                 param="lambda_floor")
+        for name in ("camera_in_blocks", "scale_invariant"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}", param=name)
+        return replace(self, method=m.name, lambda_t=lam, lambda_c=lc, focal_length=focal, principal_point=pp,
+                       max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
+                       camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
+                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor)
+
+
+def _real_option(value, name: str) -> float:
+    """``value`` as a finite float (a real number, not a bool or string), else InputError naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InputError(f"{name} must be a real number, got {value!r}", param=name)
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(f"{name} must be a finite number, got {value!r}", param=name)
+    return v
+
+
+def _options(options: FitOptions | None, kwargs: dict) -> FitOptions:
+    """``options`` (default :class:`FitOptions`) with the keyword overrides, validated; an
+    unknown keyword is an InputError naming it."""
+    if options is not None and not isinstance(options, FitOptions):
+        raise InputError(f"options must be a FitOptions, got {type(options).__name__}", param="options")
+    known = {f.name for f in fields(FitOptions)}
+    for k in kwargs:
+        if k not in known:
+            raise InputError(f"unknown option {k!r}; the options are {', '.join(sorted(known))}", param=k)
+    if "method" in kwargs and not isinstance(kwargs["method"], (str, Method)):
+        raise InputError(f"method must be a method name, got {kwargs['method']!r}", param="method")
+    return replace(options or FitOptions(), **kwargs).validated()

@@ -1,0 +1,424 @@
+"""The topology-preserving prior and the mesh-folding measures.
+
+``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9 of Grasshof et al.): the summed squared difference
+between the unit normals of the deformed triangles ``T̂_k`` (of ``v̂ = v̄ + S·s + A·a``, before
+the global transform) and those of the neutral model ``T̄_k``. Because ``v̂`` is linear in the
+parameters, every triangle edge is too, and the normals' derivatives are closed-form.
+
+``e_flip`` counts the triangles whose normal turned by more than 90° from the neutral model
+(``n̂_k · n̄_k < 0``); ``e_flipw`` sums the areas of those triangles (deformed, model units²).
+
+The solver of :mod:`candidefit.fit` uses a prior through the :class:`PriorTerm` protocol
+(residuals, their analytic Jacobian, the fold count), selected by name (:data:`PRIORS`,
+``FitOptions.prior``): :class:`NormalsPrior` (Eq. 9, the default), :class:`NormalsHingePrior`
+(Eq. 9 plus a squared hinge on turns past ``θ₀``), :class:`AreaNormalsPrior` (Eq. 9 weighted by
+the neutral areas) and :class:`TurnHingePrior` (the hinge alone). docs/estimator.md compares
+them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "triangle_normals",
+    "triangle_areas",
+    "topology_prior",
+    "TopologyPrior",
+    "e_flip",
+    "e_flipw",
+    "PriorTerm",
+    "NormalsPrior",
+    "AreaNormalsPrior",
+    "TurnHingePrior",
+    "NormalsHingePrior",
+    "PRIORS",
+    "make_prior",
+    "normal_jacobian",
+    "unit_normals_from_edges",
+]
+
+
+def _edges(vertices: np.ndarray, triangles: np.ndarray):
+    v0 = vertices[..., triangles[:, 0], :]
+    return vertices[..., triangles[:, 1], :] - v0, vertices[..., triangles[:, 2], :] - v0
+
+
+def triangle_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit normals ``n(T_k) = (e1 × e2)/‖e1 × e2‖`` of every triangle.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (N, 3) or (B, N, 3)
+    triangles : ndarray of int, shape (T, 3)
+
+    Returns
+    -------
+    ndarray, shape (T, 3) or (B, T, 3)
+        Unit normals (a degenerate triangle gets the zero vector).
+    """
+    e1, e2 = _edges(np.asarray(vertices, dtype=float), triangles)
+    c = np.cross(e1, e2)
+    norm = np.linalg.norm(c, axis=-1, keepdims=True)
+    return np.divide(c, norm, out=np.zeros_like(c), where=norm > 0)
+
+
+def triangle_areas(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Triangle areas ``½‖e1 × e2‖``, shape (T,) or (B, T)."""
+    e1, e2 = _edges(np.asarray(vertices, dtype=float), triangles)
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=-1)
+
+
+def topology_prior(v_hat: np.ndarray, v_bar: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The prior ``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9); a float, or shape (B,) for a batch."""
+    d = triangle_normals(v_hat, triangles) - triangle_normals(v_bar, triangles)
+    return np.sum(d * d, axis=(-1, -2))
+
+
+def _flipped(v_hat, v_bar, triangles):
+    dots = np.sum(triangle_normals(v_hat, triangles) * triangle_normals(v_bar, triangles), axis=-1)
+    return dots < 0.0
+
+
+def e_flip(v_hat: np.ndarray, v_bar: np.ndarray, triangles: np.ndarray) -> int | np.ndarray:
+    """``E_flip``: number of triangles whose normal turned by more than 90° (``n̂·n̄ < 0``)."""
+    out = np.sum(_flipped(v_hat, v_bar, triangles), axis=-1)
+    return int(out) if np.ndim(out) == 0 else out
+
+
+def e_flipw(v_hat: np.ndarray, v_bar: np.ndarray, triangles: np.ndarray) -> float | np.ndarray:
+    """``E_flipw``: summed area (deformed, model units²) of the flipped triangles."""
+    out = np.sum(_flipped(v_hat, v_bar, triangles) * triangle_areas(v_hat, triangles), axis=-1)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+@dataclass(frozen=True, eq=False)
+class TopologyPrior:
+    """Eq. 9 as least-squares residuals ``r = n(T̂) − n(T̄)`` (3T values) with their Jacobian.
+
+    Precomputes, for a parameter basis ``B`` (3N x K, e.g. ``[S | A]``), the edge displacements
+    of every triangle per parameter, so that residuals and the Jacobian with respect to any
+    subset of the parameters cost O(|U|·T) NumPy work.
+
+    Attributes
+    ----------
+    triangles : ndarray (T, 3)
+    n_bar : ndarray (T, 3)
+        Neutral unit normals ``n(T̄_k)``.
+    e1_bar, e2_bar : ndarray (T, 3)
+        Neutral triangle edges.
+    de1, de2 : ndarray (K, T, 3)
+        Change of the edges per unit of each parameter.
+    area_bar : ndarray (T,)
+        Neutral triangle areas.
+    """
+
+    triangles: np.ndarray
+    n_bar: np.ndarray
+    e1_bar: np.ndarray
+    e2_bar: np.ndarray
+    de1: np.ndarray
+    de2: np.ndarray
+    area_bar: np.ndarray | None = None
+
+    @classmethod
+    def from_basis(cls, v_bar: np.ndarray, triangles: np.ndarray, basis: np.ndarray) -> TopologyPrior:
+        """Build from the neutral vertices (N, 3), triangles and parameter basis (3N, K)."""
+        n = v_bar.shape[0]
+        D = basis.T.reshape(-1, n, 3)  # (K, N, 3)
+        e1, e2 = _edges(v_bar, triangles)
+        de1, de2 = _edges(D, triangles)
+        return cls(triangles, triangle_normals(v_bar, triangles), e1, e2, de1, de2,
+                   triangle_areas(v_bar, triangles))
+
+    def term(self, name: str, **params) -> PriorTerm:
+        """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
+        recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
+        return _build_prior(name, self.n_bar, self.area_bar, params)
+
+    def edges(self, p: np.ndarray):
+        """Edges of the deformed triangles for parameters ``p`` (K,)."""
+        e1 = self.e1_bar + np.tensordot(p, self.de1, axes=1)
+        e2 = self.e2_bar + np.tensordot(p, self.de2, axes=1)
+        return e1, e2
+
+    def residuals(self, p: np.ndarray) -> np.ndarray:
+        """``n(T̂_k) − n(T̄_k)`` for all k, flattened (3T,)."""
+        e1, e2 = self.edges(p)
+        c = np.cross(e1, e2)
+        nrm = np.linalg.norm(c, axis=1, keepdims=True)
+        return (c / np.maximum(nrm, 1e-12) - self.n_bar).ravel()
+
+    def measures(self, p: np.ndarray) -> tuple[float, int, float]:
+        """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts)."""
+        e1, e2 = self.edges(p)
+        c = np.cross(e1, e2)
+        nrm = np.linalg.norm(c, axis=1)
+        n = c / np.maximum(nrm, 1e-300)[:, None]
+        d = n - self.n_bar
+        flipped = np.einsum("ij,ij->i", n, self.n_bar) < 0.0
+        return float(np.sum(d * d)), int(flipped.sum()), float(0.5 * nrm[flipped].sum())
+
+    def value(self, p: np.ndarray) -> float:
+        """``g`` at parameters ``p`` (Eq. 9)."""
+        r = self.residuals(p)
+        return float(r @ r)
+
+    def residuals_and_jacobian(self, p: np.ndarray, subset=None):
+        """Residuals (3T,) and their Jacobian (3T, |U|) with respect to ``p[subset]``.
+
+        ``∂n/∂p_j = (I − n nᵀ)(∂e1/∂p_j × e2 + e1 × ∂e2/∂p_j)/‖e1 × e2‖``.
+        """
+        e1, e2 = self.edges(p)
+        c = np.cross(e1, e2)
+        nrm = np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
+        nvec = c / nrm
+        de1 = self.de1 if subset is None else self.de1[subset]
+        de2 = self.de2 if subset is None else self.de2[subset]
+        dc = np.cross(de1, e2[None]) + np.cross(e1[None], de2)  # (m, T, 3)
+        dn = (dc - nvec[None] * np.sum(dc * nvec[None], axis=2, keepdims=True)) / nrm[None]
+        J = dn.reshape(dn.shape[0], -1).T  # (3T, m)
+        return (nvec - self.n_bar).ravel(), J
+
+
+# ------------------------------------------------------------------------------------------
+# The prior terms the solver can use (FitOptions.prior)
+# ------------------------------------------------------------------------------------------
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]ₓ`` (…, 3, 3) with ``[v]ₓ·w = v × w``."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    return K
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
+    """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""
+    c = _cross(e1, e2)
+    nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
+    return c / nrm[:, None], nrm
+
+
+def normal_jacobian(e1: np.ndarray, e2: np.ndarray, de12_t: np.ndarray):
+    """Unit normals and their derivatives ``∂n/∂p`` per triangle.
+
+    ``∂n/∂p = (I − nnᵀ)/‖c‖ · (−[e2]ₓ ∂e1/∂p + [e1]ₓ ∂e2/∂p)``, ``c = e1 × e2``.
+
+    Parameters
+    ----------
+    e1, e2 : ndarray (T, 3)
+        Edges of the deformed triangles.
+    de12_t : ndarray (T, 6, F)
+        ``[∂e1/∂p; ∂e2/∂p]`` per triangle and parameter.
+
+    Returns
+    -------
+    n : ndarray (T, 3)
+    dn : ndarray (T, 3, F)
+    """
+    n, nrm = unit_normals_from_edges(e1, e2)
+    Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
+    K = np.empty((e1.shape[0], 3, 6))  # [−[e2]ₓ | [e1]ₓ]
+    K[:, :, :3] = -_skew(e2)
+    K[:, :, 3:] = _skew(e1)
+    return n, (Pn @ K) @ de12_t
+
+
+class PriorTerm:
+    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` over the deformed triangles, as least-squares
+    residuals ``r`` with their analytic Jacobian, for the Gauss–Newton solver of Eq. 10.
+
+    Subclasses implement :meth:`residuals` and :meth:`linearise`; the fold count
+    (``e_flip``, Eq. of :func:`e_flip`) is common to all. Triangles are given by their edges
+    ``e1, e2`` (T, 3) (of ``v̂ = v̄ + S·s + A·a``); ``tri`` selects a subset of them.
+
+    Attributes
+    ----------
+    n_bar : ndarray (T, 3)
+        Neutral unit normals ``n(T̄_k)``.
+    area_bar : ndarray (T,)
+        Neutral triangle areas.
+    """
+
+    name = ""
+    #: Keyword parameters of the constructor (beyond the neutral mesh), see :func:`make_prior`.
+    parameters: tuple[str, ...] = ()
+
+    def __init__(self, n_bar: np.ndarray, area_bar: np.ndarray):
+        self.n_bar = np.asarray(n_bar, dtype=float)
+        self.area_bar = np.asarray(area_bar, dtype=float)
+
+    def residuals(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray | None = None) -> np.ndarray:
+        """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``."""
+        raise NotImplementedError
+
+    def linearise(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray, de12_t: np.ndarray):
+        """Residuals ``r`` of the triangles ``tri`` and their Jacobian ``∂r/∂p`` (len(r), F),
+        given the edge derivatives ``de12_t`` (len(tri), 6, F)."""
+        raise NotImplementedError
+
+    def value(self, e1: np.ndarray, e2: np.ndarray) -> float:
+        """``g = ‖r‖²`` over all triangles."""
+        r = self.residuals(e1, e2)
+        return float(r @ r)
+
+    def n_flipped(self, e1: np.ndarray, e2: np.ndarray) -> int:
+        """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°)."""
+        c = _cross(e1, e2)
+        return int(np.count_nonzero(np.einsum("ij,ij->i", c, self.n_bar) < 0.0))
+
+    def _select(self, e1, e2, tri):
+        if tri is None:
+            return e1, e2, self.n_bar, self.area_bar
+        return e1[tri], e2[tri], self.n_bar[tri], self.area_bar[tri]
+
+
+class NormalsPrior(PriorTerm):
+    """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``, residuals ``r_k = n̂_k − n̄_k``
+    (3 per triangle), Jacobian ``∂n̂_k/∂p`` (:func:`normal_jacobian`)."""
+
+    name = "normals"
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        return (unit_normals_from_edges(e1, e2)[0] - nb).ravel()
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        return (n - nb).ravel(), dn.reshape(-1, de12_t.shape[2])
+
+
+class AreaNormalsPrior(PriorTerm):
+    """Eq. 9 weighted by the neutral triangle areas: ``g = Σ_k (Ā_k/mean Ā)·‖n̂_k − n̄_k‖²``;
+    residuals ``r_k = √(Ā_k/mean Ā)·(n̂_k − n̄_k)`` (the weights are constants, so
+    ``∂r_k/∂p = √(Ā_k/mean Ā)·∂n̂_k/∂p``). Small triangles (eyelids, lips) turn more freely."""
+
+    name = "area-normals"
+
+    def __init__(self, n_bar, area_bar):
+        super().__init__(n_bar, area_bar)
+        self.w = np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300))
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        w = self.w if tri is None else self.w[tri]
+        return ((unit_normals_from_edges(e1, e2)[0] - nb) * w[:, None]).ravel()
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        w = self.w[tri]
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        return ((n - nb) * w[:, None]).ravel(), (dn * w[:, None, None]).reshape(-1, de12_t.shape[2])
+
+
+class TurnHingePrior(PriorTerm):
+    """A prior on folding itself: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²``, zero for every
+    triangle whose normal turned by less than ``θ₀`` from the neutral one and growing
+    quadratically past it (a fold is a turn past 90°). Residuals
+    ``r_k = max(0, cos θ₀ − n̂_k·n̄_k)`` (one per triangle), Jacobian ``−n̄_kᵀ ∂n̂_k/∂p`` where
+    ``r_k > 0``, else 0 (the squared hinge is continuously differentiable).
+
+    Parameters
+    ----------
+    angle_deg : float
+        The free turn ``θ₀``, degrees in (0, 90].
+    """
+
+    name = "turn-hinge"
+    parameters = ("angle_deg",)
+
+    def __init__(self, n_bar, area_bar, angle_deg: float = 60.0):
+        super().__init__(n_bar, area_bar)
+        self.angle_deg = float(angle_deg)
+        self.cos0 = math.cos(math.radians(self.angle_deg))
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n = unit_normals_from_edges(e1, e2)[0]
+        return np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
+        active = r > 0.0
+        J = -np.einsum("ij,ijk->ik", nb, dn)
+        J[~active] = 0.0
+        return np.where(active, r, 0.0), J
+
+
+class NormalsHingePrior(PriorTerm):
+    """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``.
+
+    The first term (the paper's) keeps the mesh smooth and the 3D shape plausible at a weight
+    low enough to fit the landmarks closely; the second, zero until a normal has turned by
+    ``θ₀``, stops the turns that would fold a triangle (past 90°). Residuals: the 3 of
+    :class:`NormalsPrior` and ``√β·max(0, cos θ₀ − n̂_k·n̄_k)`` per triangle; Jacobians
+    ``∂n̂_k/∂p`` and ``−√β·n̄_kᵀ ∂n̂_k/∂p`` (where the hinge is active, else 0).
+
+    Parameters
+    ----------
+    angle_deg : float
+        ``θ₀``, degrees in (0, 90].
+    hinge_weight : float
+        ``β`` (relative to the Eq. 9 term).
+    """
+
+    name = "normals-hinge"
+    parameters = ("angle_deg", "hinge_weight")
+
+    def __init__(self, n_bar, area_bar, angle_deg: float = 85.0, hinge_weight: float = 100.0):
+        super().__init__(n_bar, area_bar)
+        self.angle_deg = float(angle_deg)
+        self.cos0 = math.cos(math.radians(self.angle_deg))
+        self.hinge_weight = float(hinge_weight)
+        self._sb = math.sqrt(self.hinge_weight)
+
+    def residuals(self, e1, e2, tri=None):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n = unit_normals_from_edges(e1, e2)[0]
+        hinge = np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
+        return np.concatenate([(n - nb).ravel(), self._sb * hinge])
+
+    def linearise(self, e1, e2, tri, de12_t):
+        e1, e2, nb, _ = self._select(e1, e2, tri)
+        n, dn = normal_jacobian(e1, e2, de12_t)
+        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
+        active = r > 0.0
+        Jh = np.zeros((r.size, de12_t.shape[2]))
+        if active.any():
+            Jh[active] = -self._sb * np.einsum("ij,ijk->ik", nb[active], dn[active])
+        r_all = np.concatenate([(n - nb).ravel(), self._sb * np.where(active, r, 0.0)])
+        return r_all, np.vstack([dn.reshape(-1, de12_t.shape[2]), Jh])
+
+
+#: The prior terms by name (``FitOptions.prior``).
+PRIORS: dict[str, type[PriorTerm]] = {c.name: c for c in (NormalsPrior, AreaNormalsPrior, TurnHingePrior,
+                                                          NormalsHingePrior)}
+
+
+def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) -> PriorTerm:
+    """The prior term ``name`` (a key of :data:`PRIORS`) for the neutral mesh ``v_bar``.
+
+    ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) and
+    are not None go to its constructor; the others are ignored."""
+    return _build_prior(name, triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), params)
+
+
+def _build_prior(name: str, n_bar: np.ndarray, area_bar: np.ndarray, params: dict) -> PriorTerm:
+    cls = PRIORS[name]
+    kw = {k: v for k, v in params.items() if k in cls.parameters and v is not None}
+    return cls(n_bar, area_bar, **kw)

@@ -1,0 +1,560 @@
+"""Landmark schemes (feature point <-> CANDIDE-3 vertex) and landmark file readers.
+
+A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al.: the pairs (feature point ``i``,
+CANDIDE-3 vertex ``v_i``) whose 2D positions ``f_i`` the fit matches with the projected vertices.
+Built-in schemes are :func:`ibug68` (the 68-point iBUG / 300-W markup), :func:`ibug49` (its 49
+inner points, the MUCT/300-W subset used in the paper), :func:`muct68` (the first 68 points of the
+MUCT markup, the paper's data set) and :func:`all_vertices` (every used vertex is a feature point,
+for synthetic data). :meth:`LandmarkScheme.restricted` drops the pairs of unavailable points (a
+per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file.
+
+Landmark files are read by :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and written by
+:func:`write_pts`; every malformed file raises :class:`~candidefit.errors.InputError` naming the
+file and the line. See ``docs/landmarks.md`` for the correspondence table and why each pair is
+what it is.
+
+Model coordinates: x to the face's left (viewer's right), y up, z toward the viewer. iBUG "right"
+means the subject's right, so the subject's right eye (points 36-41) has negative model x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.util.text import _csv_rows, _int_cell, _read_text, _show
+
+__all__ = [
+    "LandmarkScheme",
+    "ibug68",
+    "ibug49",
+    "muct68",
+    "all_vertices",
+    "get_scheme",
+    "read_scheme_csv",
+    "SCHEME_NAMES",
+    "IBUG68_NAMES",
+    "IBUG49_FROM_IBUG68",
+    "MUCT68_NAMES",
+    "check_scheme_vertices",
+]
+
+# ------------------------------------------------------------------------------------------
+# Schemes
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class LandmarkScheme:
+    """Which feature points of a landmark file correspond to which CANDIDE-3 vertices.
+
+    Attributes
+    ----------
+    name : str
+        Short name (``'ibug68'``, ``'ibug49'``, ``'all'`` or a CSV file's stem).
+    n_points : int
+        Number of points in the scheme's landmark files (e.g. 68).
+    point_indices : ndarray of int, shape (P,)
+        The feature points (0-based, ``< n_points``) that have a CANDIDE-3 vertex; unique.
+    vertex_indices : ndarray of int, shape (P,)
+        The CANDIDE-3 vertex of each of those points.
+    contour : ndarray of bool, shape (P,)
+        True for points on the face outline (iBUG jaw points 0-16), which slide along the
+        silhouette with head pose and so match their vertex only approximately.
+    point_names : tuple of str, optional
+        A name for every one of the ``n_points`` points.
+    """
+
+    name: str
+    n_points: int
+    point_indices: np.ndarray
+    vertex_indices: np.ndarray
+    contour: np.ndarray | None = None
+    point_names: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        p = np.array(self.point_indices, dtype=np.int64).reshape(-1)
+        v = np.array(self.vertex_indices, dtype=np.int64).reshape(-1)
+        c = (np.zeros(p.shape, dtype=bool) if self.contour is None
+             else np.array(self.contour, dtype=bool).reshape(-1))
+        if not (p.shape == v.shape == c.shape):
+            raise ValueError(f"scheme {self.name!r}: point_indices, vertex_indices and contour "
+                             f"differ in length ({p.size}, {v.size}, {c.size})")
+        n = int(self.n_points)
+        if n <= 0:
+            raise ValueError(f"scheme {self.name!r}: n_points must be positive, got {n}")
+        if p.size and (p.min() < 0 or p.max() >= n):
+            raise ValueError(f"scheme {self.name!r}: point index out of range 0..{n - 1}")
+        if np.unique(p).size != p.size:
+            raise ValueError(f"scheme {self.name!r}: a feature point is listed twice")
+        if v.size and v.min() < 0:
+            raise ValueError(f"scheme {self.name!r}: negative vertex index")
+        names = self.point_names
+        if names is not None:
+            names = tuple(str(x) for x in names)
+            if len(names) != n:
+                raise ValueError(f"scheme {self.name!r}: {len(names)} point names for {n} points")
+        for arr in (p, v, c):
+            arr.setflags(write=False)
+        object.__setattr__(self, "n_points", n)
+        object.__setattr__(self, "point_indices", p)
+        object.__setattr__(self, "vertex_indices", v)
+        object.__setattr__(self, "contour", c)
+        object.__setattr__(self, "point_names", names)
+
+    def __len__(self) -> int:
+        return int(self.point_indices.size)
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of (point, vertex) pairs, ``|I|``."""
+        return len(self)
+
+    def select(self, landmarks):
+        """The feature points of the scheme's pairs and their vertices.
+
+        Parameters
+        ----------
+        landmarks : array_like, shape (n_points, D) or (B, n_points, D)
+            All points of one landmark file (or a batch of them).
+
+        Returns
+        -------
+        f : ndarray, shape (P, D) or (B, P, D)
+            ``landmarks`` at :attr:`point_indices`, in pair order.
+        vertex_indices : ndarray of int, shape (P,)
+            The CANDIDE-3 vertex of each row of ``f``.
+
+        Raises
+        ------
+        InputError
+            If ``landmarks`` does not hold ``n_points`` points.
+        """
+        lm = np.asarray(landmarks, dtype=np.float64)
+        if lm.ndim < 2 or lm.shape[-2] != self.n_points:
+            raise InputError(f"scheme {self.name!r} expects {self.n_points} landmarks, "
+                             f"got an array of shape {lm.shape}")
+        return lm[..., self.point_indices, :], self.vertex_indices.copy()
+
+    def without_contour(self) -> LandmarkScheme:
+        """The same scheme without the face-outline (contour) pairs."""
+        keep = ~self.contour
+        return LandmarkScheme(f"{self.name}-nocontour", self.n_points, self.point_indices[keep],
+                              self.vertex_indices[keep], self.contour[keep], self.point_names)
+
+    def restricted(self, available) -> LandmarkScheme:
+        """The same scheme without the pairs whose feature point is unavailable.
+
+        A per-face sub-scheme: a MUCT point at ``0,0`` (occluded, out of view) has no position,
+        so its pair leaves the set ``I`` for that face (and the estimable parameters and the
+        subsets ``U_k`` are those of the remaining pairs).
+
+        Parameters
+        ----------
+        available : array_like of bool, shape (n_points,)
+            True for the points the face has.
+
+        Returns
+        -------
+        LandmarkScheme
+            ``self`` when every paired point is available; else the same name, ``n_points``
+            and point names, with the unavailable points' pairs removed.
+        """
+        ok = np.asarray(available, dtype=bool).reshape(-1)
+        if ok.size != self.n_points:
+            raise InputError(f"scheme {self.name!r}: availability mask of {ok.size} points for "
+                             f"{self.n_points}")
+        keep = ok[self.point_indices]
+        if keep.all():
+            return self
+        return LandmarkScheme(self.name, self.n_points, self.point_indices[keep], self.vertex_indices[keep],
+                              self.contour[keep], self.point_names)
+
+    def vertex_of(self, point: int) -> int | None:
+        """The vertex paired with feature point ``point``, or None if it has none."""
+        hit = np.flatnonzero(self.point_indices == point)
+        return int(self.vertex_indices[hit[0]]) if hit.size else None
+
+    def to_dict(self) -> dict:
+        """Plain-data (JSON-serialisable) form; :meth:`from_dict` inverts it."""
+        pairs = []
+        for p, v, c in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist()):
+            item = {"point": p, "vertex": v, "contour": bool(c)}
+            if self.point_names is not None:
+                item["name"] = self.point_names[p]
+            pairs.append(item)
+        return {
+            "name": self.name,
+            "n_points": self.n_points,
+            "n_pairs": len(self),
+            "pairs": pairs,
+            "point_names": None if self.point_names is None else list(self.point_names),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LandmarkScheme:
+        """Inverse of :meth:`to_dict`."""
+        pairs = d["pairs"]
+        return cls(d["name"], d["n_points"], [q["point"] for q in pairs], [q["vertex"] for q in pairs],
+                   [bool(q.get("contour", False)) for q in pairs],
+                   None if d.get("point_names") is None else tuple(d["point_names"]))
+
+    def equals(self, other: LandmarkScheme) -> bool:
+        """True if both schemes have the same name, size, pairs, contour flags and names."""
+        return (isinstance(other, LandmarkScheme) and self.name == other.name
+                and self.n_points == other.n_points and self.point_names == other.point_names
+                and np.array_equal(self.point_indices, other.point_indices)
+                and np.array_equal(self.vertex_indices, other.vertex_indices)
+                and np.array_equal(self.contour, other.contour))
+
+    __eq__ = equals
+    __hash__ = object.__hash__
+
+
+def _ibug68_names() -> tuple[str, ...]:
+    n = [f"jaw {i} (" + ("right ear" if i == 0 else "chin" if i == 8 else "left ear" if i == 16
+                         else "subject's right" if i < 8 else "subject's left") + ")" for i in range(17)]
+    n += [f"right brow {k}" for k in ("outer", "outer-mid", "middle", "inner-mid", "inner")]
+    n += [f"left brow {k}" for k in ("inner", "inner-mid", "middle", "outer-mid", "outer")]
+    n += ["nose bridge top", "nose bridge upper", "nose bridge lower", "nose tip"]
+    n += ["nostril right outer", "nostril right", "subnasale", "nostril left", "nostril left outer"]
+    n += ["right eye outer corner", "right eye upper lid outer", "right eye upper lid inner",
+          "right eye inner corner", "right eye lower lid inner", "right eye lower lid outer"]
+    n += ["left eye inner corner", "left eye upper lid inner", "left eye upper lid outer",
+          "left eye outer corner", "left eye lower lid outer", "left eye lower lid inner"]
+    n += ["outer lip right corner", "outer upper lip right", "cupid's bow right peak",
+          "outer upper lip middle", "cupid's bow left peak", "outer upper lip left",
+          "outer lip left corner", "outer lower lip left", "outer lower lip left-middle",
+          "outer lower lip middle", "outer lower lip right-middle", "outer lower lip right"]
+    n += ["inner lip right corner", "inner upper lip right", "inner upper lip middle",
+          "inner upper lip left", "inner lip left corner", "inner lower lip left",
+          "inner lower lip middle", "inner lower lip right"]
+    return tuple(n)
+
+
+#: Names of the 68 iBUG points (0-based; "right" = the subject's right).
+IBUG68_NAMES: tuple[str, ...] = _ibug68_names()
+
+#: iBUG-68 index of each of the 49 inner points: 17-59 and 61-63, 65-67 (jaw and inner
+#: mouth corners 60, 64 left out).
+IBUG49_FROM_IBUG68: tuple[int, ...] = tuple(list(range(17, 60)) + [61, 62, 63, 65, 66, 67])
+
+# The verified iBUG-68 <-> CANDIDE-3 table: (iBUG point, vertex). Started from the 46 pairs of
+# ../shared/landmarks/ibug68_to_candide3.csv and checked against the mesh, the model's animation
+# units, the annotated photos and the Surrey Face Model's iBUG mapping (docs/landmarks.md gives
+# the reason for each change): 31, 35, 38, 40, 43, 47 corrected; 50, 52, 61, 63, 65, 67 added;
+# 32, 34 dropped (no vertex between the nostril end and the subnasale).
+_IBUG68_PAIRS: tuple[tuple[int, int], ...] = (
+    # jaw / face outline (contour points; approximate, they slide with head pose)
+    (0, 62), (2, 61), (4, 63), (7, 65), (8, 10), (9, 32), (12, 30), (14, 28), (16, 29),
+    # brows (17-21 subject's right = negative model x; 22-26 left)
+    (17, 48), (19, 49), (21, 50), (22, 17), (24, 16), (26, 15),
+    # nose bridge and tip
+    (28, 94), (30, 5),
+    # nostrils: ends of the nostrils and subnasale
+    (31, 112), (33, 6), (35, 111),
+    # right eye (lid margins = the vertices the eyelid units move)
+    (36, 53), (37, 98), (38, 106), (39, 56), (40, 108), (41, 100),
+    # left eye
+    (42, 23), (43, 105), (44, 97), (45, 20), (46, 99), (47, 107),
+    # outer lip
+    (48, 64), (49, 80), (50, 66), (51, 7), (52, 33), (53, 79), (54, 31), (55, 85), (57, 8), (59, 86),
+    # inner lip
+    (60, 89), (61, 82), (62, 87), (63, 81), (64, 88), (65, 83), (66, 40), (67, 84),
+)
+_JAW = range(17)
+
+
+def ibug68() -> LandmarkScheme:
+    """The 68-point iBUG / 300-W scheme (0-based indices) paired with CANDIDE-3 vertices.
+
+    Returns
+    -------
+    LandmarkScheme
+        50 pairs, 9 of them jaw-line (contour) points.
+    """
+    p, v = np.array(_IBUG68_PAIRS, dtype=np.int64).T
+    return LandmarkScheme("ibug68", 68, p, v, np.isin(p, _JAW), IBUG68_NAMES)
+
+
+def ibug49() -> LandmarkScheme:
+    """The 49 inner iBUG points (no jaw line, no inner mouth corners 60 and 64).
+
+    Point ``j`` of a 49-point file is iBUG point ``IBUG49_FROM_IBUG68[j]``.
+
+    Returns
+    -------
+    LandmarkScheme
+        39 pairs, none of them contour points.
+    """
+    full = ibug68()
+    to49 = {b: j for j, b in enumerate(IBUG49_FROM_IBUG68)}
+    keep = np.array([int(p) in to49 for p in full.point_indices])
+    p49 = np.array([to49[int(p)] for p in full.point_indices[keep]], dtype=np.int64)
+    names = tuple(IBUG68_NAMES[b] for b in IBUG49_FROM_IBUG68)
+    return LandmarkScheme("ibug49", 49, p49, full.vertex_indices[keep], np.zeros(p49.size, bool), names)
+
+
+def _muct68_names() -> tuple[str, ...]:
+    side = lambda i: "viewer's left" if i < 7 else "chin" if i == 7 else "viewer's right"  # noqa: E731
+    n = [f"outline {i} ({side(i)}" + (", temple)" if i in (0, 14) else ", mouth line)" if i in (3, 11)
+                                       else ")") for i in range(15)]
+    for brow in ("right", "left"):
+        n += [f"{brow} brow {k}" for k in ("outer", "outer top", "inner top", "inner", "inner lower",
+                                           "outer lower")]
+    for eye in ("left", "right"):
+        n += [f"{eye} eye {k}" for k in ("outer corner", "top", "inner corner", "bottom", "pupil")]
+    n += ["nose left top", "nose left middle", "nose left ala top", "nose left ala bottom", "nose base",
+          "nose right ala bottom", "nose right ala top", "nose right middle", "nose right top",
+          "left nostril", "right nostril"]
+    n += ["outer lip left corner", "outer upper lip left", "upper lip left peak", "upper lip top",
+          "upper lip right peak", "outer upper lip right", "outer lip right corner",
+          "outer lower lip right", "lower lip right", "lower lip bottom", "lower lip left",
+          "outer lower lip left"]
+    n += ["inner lower lip left", "inner lower lip middle", "inner lower lip right",
+          "inner upper lip right", "inner upper lip middle", "inner upper lip left", "between the lips",
+          "nose tip"]
+    return tuple(n)
+
+
+#: Names of the first 68 MUCT points (0-based; "left"/"right" as seen by the viewer, MUCT's
+#: convention, so "left eye" is the subject's right eye, at negative model x).
+MUCT68_NAMES: tuple[str, ...] = _muct68_names()
+
+# The MUCT-68 <-> CANDIDE-3 table: (MUCT point, vertex), viewer's left = subject's right =
+# negative model x. Checked on the mean frontal MUCT shape and the mesh's front view, against
+# what the units move, and by fits to the 500 frontal MUCT faces (docs/landmarks.md, "The
+# muct68 table"). Pupils (31, 36), the brows' inner top/lower points (17, 19, 23, 25), the
+# nose's side and alar-top points (37-39, 43-45), the lower lip's outer side points (55, 59),
+# the point between the lips (66) and the odd outline points (1, 3, 5, 9, 11, 13) have no vertex.
+_MUCT68_PAIRS: tuple[tuple[int, int], ...] = (
+    # face outline (contour points; they slide along the silhouette)
+    (0, 62), (2, 61), (4, 63), (6, 65), (7, 10), (8, 32), (10, 30), (12, 28), (14, 29),
+    # brows: viewer's right (15-20) = subject's left = +x; outer end, top, inner end, lower edge
+    (15, 15), (16, 16), (18, 17), (20, 18),
+    (21, 48), (22, 49), (24, 50), (26, 51),
+    # eyes: corners and lid margins (the vertices the eyelid units move)
+    (27, 53), (28, 54), (29, 56), (30, 55),
+    (32, 20), (33, 21), (34, 23), (35, 22),
+    # nose: alae, nostrils, subnasale, tip
+    (40, 59), (41, 6), (42, 26), (46, 76), (47, 75), (67, 5),
+    # outer lip
+    (48, 64), (49, 80), (50, 66), (51, 7), (52, 33), (53, 79), (54, 31), (56, 85), (57, 8), (58, 86),
+    # inner lip
+    (60, 84), (61, 40), (62, 83), (63, 81), (64, 87), (65, 82),
+)
+_MUCT_OUTLINE = range(15)
+
+
+def muct68() -> LandmarkScheme:
+    """The first 68 points of the MUCT markup (0-based) paired with CANDIDE-3 vertices.
+
+    Returns
+    -------
+    LandmarkScheme
+        47 pairs, 9 of them face-outline (contour) points.
+    """
+    p, v = np.array(_MUCT68_PAIRS, dtype=np.int64).T
+    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES)
+
+
+def all_vertices(model) -> LandmarkScheme:
+    """Every used vertex of ``model`` is a feature point: point ``i`` <-> ``used_vertices[i]``.
+
+    Parameters
+    ----------
+    model : CandideModel
+
+    Returns
+    -------
+    LandmarkScheme
+        ``n_points`` = number of used vertices (104 for CANDIDE-3), no contour points.
+
+    Raises
+    ------
+    InputError
+        Naming the model file, if it has no triangles (no used vertex).
+    """
+    used = np.asarray(model.used_vertices, dtype=np.int64)
+    if not used.size:
+        raise InputError("the model has no triangles, so no used vertex to be a feature point",
+                         getattr(model, "path", None))
+    return LandmarkScheme("all", int(used.size), np.arange(used.size), used, np.zeros(used.size, bool),
+                          tuple(f"vertex {int(u)}" for u in used))
+
+
+SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "all")
+
+_POINT_COLS = ("point", "ibug68_index_0based")
+_VERTEX_COLS = ("vertex", "candide3_vertex")
+_TRUE = {"1", "true", "yes", "y", "t"}
+_FALSE = {"0", "false", "no", "n", "f", ""}
+
+
+def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
+    """Read a scheme from a CSV file with header ``point,vertex[,contour]``.
+
+    The header of ``../shared/landmarks/ibug68_to_candide3.csv``
+    (``ibug68_index_0based,candide3_vertex``) is accepted too. Lines starting with ``#`` and
+    blank lines are skipped. ``contour`` is 0/1 (or true/false, yes/no).
+
+    Parameters
+    ----------
+    path : str or Path
+    model : CandideModel, optional
+        Vertices are checked against it (in range and used by a triangle); the default model
+        is loaded if omitted.
+    n_points : int, optional
+        Points per landmark file; default ``max(point) + 1``, or 68 if the header is the
+        ``ibug68_...`` one.
+
+    Returns
+    -------
+    LandmarkScheme
+        Named after the file's stem.
+
+    Raises
+    ------
+    InputError
+        Naming the file and line: unreadable or empty file, bad header, wrong column count,
+        non-integer, negative point, vertex out of range or unused, duplicate point.
+    """
+    path = Path(path)
+    text, _ = _read_text(path, "scheme")
+    if model is None:
+        from candidefit.model.wfm.lookup import load_model
+
+        model = load_model()
+    n_vertices = model.n_vertices
+    used = set(np.asarray(model.used_vertices).tolist())
+    header = None
+    points, vertices, contour, seen = [], [], [], {}
+    for lineno, row in _csv_rows(text, path):
+        cells = [c.strip() for c in row]
+        if header is None:
+            header = [c.lower() for c in cells]
+            pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
+            vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
+            cc = header.index("contour") if "contour" in header else None
+            if pc is None or vc is None:
+                raise InputError("scheme CSV header must name the columns 'point,vertex' "
+                                 f"(optionally ',contour'), found {_show(','.join(cells))}", path, lineno)
+            continue
+        if len(cells) != len(header):
+            raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
+                             path, lineno)
+        p = _int_cell(cells[pc], "point", path, lineno)
+        v = _int_cell(cells[vc], "vertex", path, lineno)
+        if p < 0:
+            raise InputError(f"negative point index {p}", path, lineno)
+        if not 0 <= v < n_vertices:
+            raise InputError(f"vertex {v} out of range 0..{n_vertices - 1}", path, lineno)
+        if v not in used:
+            raise InputError(f"vertex {v} is used by no triangle of the model (a duplicate position); "
+                             "pair the point with the vertex the mesh uses", path, lineno)
+        if p in seen:
+            raise InputError(f"point {p} listed twice (first on line {seen[p]})", path, lineno)
+        seen[p] = lineno
+        c = False
+        if cc is not None:
+            val = cells[cc].lower()
+            if val not in _TRUE | _FALSE:
+                raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cc])}", path, lineno)
+            c = val in _TRUE
+        points.append(p)
+        vertices.append(v)
+        contour.append(c)
+    if header is None:
+        raise InputError("empty scheme file", path)
+    if not points:
+        raise InputError("scheme file has a header but no pairs", path)
+    if n_points is None:
+        n_points = 68 if header[pc] == "ibug68_index_0based" and max(points) < 68 else max(points) + 1
+    elif max(points) >= n_points:
+        raise InputError(f"point {max(points)} out of range for {n_points} points", path, seen[max(points)])
+    names = IBUG68_NAMES if n_points == 68 and header[pc] == "ibug68_index_0based" else None
+    return LandmarkScheme(path.stem, n_points, points, vertices, contour, names)
+
+
+def get_scheme(name_or_path, model=None) -> LandmarkScheme:
+    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'muct68'``, ``'all'``) or CSV file path.
+
+    Parameters
+    ----------
+    name_or_path : str, Path or LandmarkScheme
+        A built-in name (case-insensitive; ``'ibug'``/``'68'`` and ``'49'`` also accepted) or
+        a scheme CSV file (:func:`read_scheme_csv`). A scheme is returned unchanged.
+    model : CandideModel, optional
+        Needed by ``'all'`` and to check a CSV's vertices; the default model is loaded if omitted.
+
+    Raises
+    ------
+    InputError
+        Unknown name (and no such file), or a malformed CSV file (naming the file and line).
+    """
+    scheme = _scheme_by_name(name_or_path, model)
+    if model is not None:
+        check_scheme_vertices(scheme, model)
+    return scheme
+
+
+def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:
+    """Refuse a model that lacks a vertex the scheme pairs a feature point with, or whose
+    triangles do not use it.
+
+    A model file can be a valid ``.wfm`` and still not be CANDIDE-3 (fewer vertices than the
+    scheme's table names, or no mesh around them); fitting it would index past its vertices
+    or find no triangle for the prior and the jaw-line contour.
+
+    Parameters
+    ----------
+    scheme : LandmarkScheme
+    model : CandideModel
+
+    Raises
+    ------
+    InputError
+        Naming the model file: how many vertices it has, and which vertex the scheme needs.
+    """
+    vi = np.asarray(scheme.vertex_indices)
+    where = getattr(model, "path", None)
+    if vi.size and int(vi.max()) >= model.n_vertices:
+        k = int(np.argmax(vi))
+        raise InputError(f"the model has {model.n_vertices} vertices, but landmark scheme {scheme.name!r} "
+                         f"pairs point {int(scheme.point_indices[k])} with vertex {int(vi[k])} "
+                         "(not a CANDIDE-3 model?)", where)
+    unused = np.flatnonzero(~np.isin(vi, np.asarray(model.used_vertices)))
+    if unused.size:
+        k = int(unused[0])
+        raise InputError(f"landmark scheme {scheme.name!r} pairs point {int(scheme.point_indices[k])} with "
+                         f"vertex {int(vi[k])}, which no triangle of the model uses "
+                         f"({model.n_triangles} triangles; not a CANDIDE-3 model?)", where)
+
+
+def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
+    if isinstance(name_or_path, LandmarkScheme):
+        return name_or_path
+    key = str(name_or_path).strip().lower()
+    if key in ("ibug68", "ibug", "68", "ibug-68", "ibug_68", "300w"):
+        return ibug68()
+    if key in ("ibug49", "49", "ibug-49", "ibug_49"):
+        return ibug49()
+    if key in ("muct68", "muct", "muct-68", "muct_68"):
+        return muct68()
+    if key in ("all", "all_vertices", "vertices"):
+        if model is None:
+            from candidefit.model.wfm.lookup import load_model
+
+            model = load_model()
+        return all_vertices(model)
+    path = Path(name_or_path)
+    try:
+        exists = path.exists()
+    except (OSError, ValueError):  # ValueError: a NUL byte in the name
+        exists = False
+    if path.suffix.lower() == ".csv" or exists:
+        return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
+    raise InputError(f"unknown landmark scheme {str(name_or_path)!r}: use one of "
+                     f"{', '.join(SCHEME_NAMES)} or a CSV file with header 'point,vertex[,contour]'")

@@ -1,0 +1,163 @@
+"""What a fit precomputes once per model, scheme and method (:class:`FitSetup`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from candidefit.fit.contour import _contour_candidates, _outline_edges
+from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
+from candidefit.fit.prior import TopologyPrior
+from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
+from candidefit.fit.subsets import SubsetSplit, split_parameters
+from candidefit.model.wfm.candide import CandideModel
+
+__all__ = [
+    "FitSetup",
+    "prepare",
+]
+
+# ------------------------------------------------------------------------------------------
+# Precomputation for a (model, scheme, method) combination
+# ------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class FitSetup:
+    """What a fit needs that depends only on the model, the scheme and the method.
+
+    Attributes
+    ----------
+    model, scheme, method
+    basis : ndarray (N, 3, K)
+        ``[S | A]`` reshaped per vertex; parameter vector ``p = [s; a]`` (K = 14 + 65).
+    prior : TopologyPrior
+    shape_split, animation_split : SubsetSplit
+    blocks : tuple of ndarray
+        Parameter indices (into ``p``) estimated together, in order.
+    free : ndarray
+        All estimated parameter indices.
+    point_indices, vertex_indices, contour : ndarray
+        The scheme's pairs after the contour treatment.
+    """
+
+    model: CandideModel
+    scheme: LandmarkScheme
+    method: Method
+    basis: np.ndarray
+    prior: TopologyPrior
+    shape_split: SubsetSplit
+    animation_split: SubsetSplit
+    blocks: tuple[np.ndarray, ...]
+    free: np.ndarray
+    point_indices: np.ndarray
+    vertex_indices: np.ndarray
+    contour: np.ndarray
+    contour_mode: str
+    outline_edges: np.ndarray
+    block_local: tuple[np.ndarray, ...] = ()
+    free_triangles: np.ndarray | None = None
+    contour_candidates: tuple | None = None
+    free_basis: np.ndarray | None = None
+    spans_3d: bool = True
+    free_de12_t: np.ndarray | None = None
+
+    @property
+    def n_shape(self) -> int:
+        return self.model.n_shape_units
+
+    @property
+    def non_estimable_animation(self) -> tuple[int, ...]:
+        """Animation units not estimated (not estimable, or not among the method's units)."""
+        est = set(self.animation_split.estimable)
+        return tuple(i for i in range(self.model.n_animation_units) if i not in est)
+
+
+_SETUP_CACHE: dict = {}
+
+
+def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
+            fix_shape: bool = False) -> FitSetup:
+    """Precompute the :class:`FitSetup` (cached per model, scheme and subset options).
+
+    With ``fix_shape`` the shape parameters are not estimated (held at given values). A scheme
+    pairing a feature point with a vertex the model lacks (or no triangle uses) is refused here,
+    where scheme and model meet (:func:`candidefit.fit.schemes.check_scheme_vertices`).
+
+    Raises
+    ------
+    InputError
+        Naming the model file (the scheme needs a vertex the model does not have).
+    """
+    method = get_method(options.method)
+    key = (id(model), scheme.name, tuple(np.asarray(scheme.point_indices).tolist()),
+           tuple(np.asarray(scheme.vertex_indices).tolist()), tuple(np.asarray(scheme.contour).tolist()),
+           method.name, options.lambda_c, options.correlation, options.contour, fix_shape)
+    hit = _SETUP_CACHE.get(key)
+    if hit is not None and hit.model is model:
+        return hit
+    check_scheme_vertices(scheme, model)
+    pi = np.asarray(scheme.point_indices)
+    vi = np.asarray(scheme.vertex_indices)
+    contour = np.asarray(scheme.contour, dtype=bool)
+    if options.contour == "exclude":
+        pi, vi, contour = pi[~contour], vi[~contour], contour[~contour]
+    restricted = options.correlation == "restricted"
+    allowed_a = None
+    if method.action_units == "a6":
+        allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
+    # subsets from the fixed correspondence (contour points included at their nominal vertices)
+    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c, restricted)
+    an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c, restricted,
+                          allowed=allowed_a)
+    ks = model.n_shape_units
+    est_s = np.array(sh.estimable, dtype=np.int64)
+    est_a = np.array(an.estimable, dtype=np.int64) + ks
+    if fix_shape:
+        est_s = est_s[:0]
+    if method.joint:
+        # Ahlberg: everything jointly, then the action parameters with the shape fixed
+        blocks = [np.concatenate([est_s, est_a]), est_a]
+        sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
+        an = replace(an, subsets=(an.estimable,) if an.estimable else ())
+    elif method.subsets:
+        blocks = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
+    else:
+        blocks = [np.concatenate([est_s, est_a])]
+        sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
+        an = replace(an, subsets=(an.estimable,) if an.estimable else ())
+    blocks = tuple(b.astype(np.int64) for b in blocks if b.size)
+    free = np.unique(np.concatenate(blocks)) if blocks else np.zeros(0, dtype=np.int64)
+    basis_mat = np.hstack([model.S, model.A])
+    basis = basis_mat.reshape(model.n_vertices, 3, -1)
+    prior = TopologyPrior.from_basis(model.vertices, model.triangles, basis_mat)
+    moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
+    tri_free = np.flatnonzero(moved)
+    outline = _outline_edges(model)
+    setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
+                     contour, options.contour, outline,
+                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
+                     contour_candidates=_contour_candidates(model, basis, outline, vi, contour),
+                     free_basis=np.ascontiguousarray(basis[:, :, free]),
+                     spans_3d=_spans_3d(model.vertices[vi]),
+                     free_triangles=tri_free,
+                     free_de12_t=np.ascontiguousarray(np.concatenate(
+                         [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
+    if len(_SETUP_CACHE) > 64:
+        _SETUP_CACHE.clear()
+    _SETUP_CACHE[key] = setup
+    return setup
+
+
+# ------------------------------------------------------------------------------------------
+# Camera initialisation
+# ------------------------------------------------------------------------------------------
+
+def _spans_3d(points: np.ndarray) -> bool:
+    """Whether points (n, 3) span 3D: smallest singular value of the centred set above 1e-6
+    of the largest."""
+    if len(points) < 4:
+        return False
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(sv[2] > 1e-6 * sv[0])

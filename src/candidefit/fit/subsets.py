@@ -1,0 +1,182 @@
+"""Estimable parameters and correlation-based parameter subsets ``U_k``.
+
+Section 3 of Grasshof et al.: only parameters that move at least one coordinate of a
+feature-point vertex can be estimated. Of those, parameters whose columns of ``A_I`` (the rows
+of ``A`` belonging to the vertices in ``I``) have Pearson correlation ``|C_A(i, j)| ≥ λ_c``
+must not be estimated together: they go into different subsets ``U_k``. The split is a graph
+colouring of the "too correlated" graph (one node per parameter, an edge where
+``|C_A(i, j)| ≥ λ_c``): each colour class is a subset. We colour with networkx's greedy
+colouring, trying a fixed list of strategies and keeping the one with the fewest colours
+(ties: the first in the list), so the split is deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from candidefit.errors import InputError
+
+__all__ = [
+    "LAMBDA_C_DEFAULT",
+    "SubsetSplit",
+    "restrict_rows",
+    "estimable_columns",
+    "correlation_matrix",
+    "correlation_subsets",
+    "split_parameters",
+]
+
+#: Default correlation threshold λ_c (see docs/evaluation.md for the sweep that chose it).
+LAMBDA_C_DEFAULT = 0.3
+
+_STRATEGIES = ("largest_first", "DSATUR", "smallest_last", "independent_set",
+               "connected_sequential_bfs")
+
+
+def restrict_rows(M: np.ndarray, vertex_indices) -> np.ndarray:
+    """``M_I``: the rows of a (3N x K) unit matrix that belong to the vertices ``I``."""
+    idx = np.asarray(vertex_indices, dtype=np.int64)
+    rows = (3 * idx[:, None] + np.arange(3)[None, :]).ravel()
+    return M[rows]
+
+
+def estimable_columns(M_I: np.ndarray, tol: float = 0.0) -> np.ndarray:
+    """Indices of the columns of ``M_I`` with at least one entry of magnitude ``> tol``."""
+    return np.flatnonzero(np.any(np.abs(M_I) > tol, axis=0))
+
+
+def correlation_matrix(M: np.ndarray) -> np.ndarray:
+    """Pearson correlation ``C`` of the columns of ``M`` (K x K).
+
+    A column with zero variance (a constant, non-zero column) has no defined correlation; it is
+    treated as correlated with every other column (``|C| = 1``), so it ends up in a subset alone.
+    """
+    M = np.asarray(M, dtype=float)
+    Z = M - M.mean(axis=0, keepdims=True)
+    norm = np.linalg.norm(Z, axis=0)
+    ok = norm > 1e-12 * max(1.0, float(np.abs(M).max(initial=0.0)))
+    Zn = np.divide(Z, norm, out=np.zeros_like(Z), where=ok)
+    C = Zn.T @ Zn
+    bad = ~ok
+    C[bad, :] = 1.0
+    C[:, bad] = 1.0
+    np.fill_diagonal(C, 1.0)
+    return np.clip(C, -1.0, 1.0)
+
+
+def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
+    """Split ``range(K)`` into subsets ``U_k`` with ``|C(i, j)| < λ_c`` inside each subset.
+
+    Parameters
+    ----------
+    C : ndarray (K, K)
+        Correlation matrix.
+    lambda_c : float
+        Threshold in (0, 1]: ``i`` and ``j`` may share a subset only if ``|C(i, j)| < λ_c``.
+
+    Returns
+    -------
+    list of list of int
+        Disjoint subsets covering ``range(K)``, each sorted, ordered by their smallest element.
+    """
+    import networkx as nx
+
+    if not 0.0 < lambda_c <= 1.0:
+        raise InputError(f"lambda_c must be in (0, 1], got {lambda_c}")
+    C = np.asarray(C)
+    k = C.shape[0]
+    if k == 0:
+        return []
+    G = nx.Graph()
+    G.add_nodes_from(range(k))
+    iu, ju = np.nonzero(np.triu(np.abs(C) >= lambda_c, 1))
+    G.add_edges_from(zip(iu.tolist(), ju.tolist()))
+    best = None
+    for strategy in _STRATEGIES:
+        col = nx.greedy_color(G, strategy=strategy)
+        n_col = max(col.values()) + 1
+        if best is None or n_col < best[0]:
+            best = (n_col, col)
+    groups: dict[int, list[int]] = {}
+    for node, c in best[1].items():
+        groups.setdefault(c, []).append(node)
+    return sorted((sorted(g) for g in groups.values()), key=lambda g: g[0])
+
+
+@dataclass(frozen=True)
+class SubsetSplit:
+    """The estimable parameters of one unit matrix and their subsets ``U_k``.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Names of all units of the matrix.
+    estimable : tuple of int
+        Indices of the units that move at least one feature-point vertex.
+    non_estimable : tuple of int
+        The others.
+    subsets : tuple of tuple of int
+        The subsets ``U_k`` (unit indices into the whole matrix).
+    correlation : ndarray
+        ``C`` over the estimable columns (in the order of ``estimable``).
+    lambda_c : float
+    restricted : bool
+        True if the correlation was computed over the rows of ``I`` only.
+    """
+
+    names: tuple[str, ...]
+    estimable: tuple[int, ...]
+    non_estimable: tuple[int, ...]
+    subsets: tuple[tuple[int, ...], ...]
+    correlation: np.ndarray = field(repr=False)
+    lambda_c: float = LAMBDA_C_DEFAULT
+    restricted: bool = True
+
+    def subset_names(self) -> list[list[str]]:
+        return [[self.names[i] for i in U] for U in self.subsets]
+
+    def to_dict(self) -> dict:
+        return {
+            "estimable": len(self.estimable),
+            "estimable_names": [self.names[i] for i in self.estimable],
+            "non_estimable_names": [self.names[i] for i in self.non_estimable],
+            "subsets": self.subset_names(),
+        }
+
+
+def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAMBDA_C_DEFAULT,
+                     restricted: bool = True, allowed=None) -> SubsetSplit:
+    """Estimable units of ``M`` for the feature-point vertices ``I`` and their subsets ``U_k``.
+
+    Parameters
+    ----------
+    M : ndarray (3N, K)
+        ``S`` or ``A``.
+    vertex_indices : array_like of int
+        The vertices ``I`` that have feature points.
+    names : sequence of str
+        Unit names (K).
+    lambda_c : float
+        Correlation threshold.
+    restricted : bool
+        Correlate the columns of ``M_I`` (default; the poster's choice) instead of full columns
+        (the paper's figure).
+    allowed : array_like of int, optional
+        Restrict the estimation to these units (e.g. the six AUVs of the usual practice); the
+        others are reported as not estimated.
+
+    Returns
+    -------
+    SubsetSplit
+    """
+    M_I = restrict_rows(M, vertex_indices)
+    est = estimable_columns(M_I)
+    if allowed is not None:
+        est = np.array([i for i in est if i in set(int(a) for a in allowed)], dtype=np.int64)
+    C = correlation_matrix((M_I if restricted else M)[:, est])
+    local = correlation_subsets(C, lambda_c) if est.size else []
+    subsets = tuple(tuple(int(est[i]) for i in U) for U in local)
+    non = tuple(int(i) for i in range(M.shape[1]) if i not in set(est.tolist()))
+    return SubsetSplit(tuple(names), tuple(int(i) for i in est), non, subsets, C, lambda_c, restricted)

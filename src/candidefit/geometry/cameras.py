@@ -1,0 +1,634 @@
+"""Camera models: weak perspective, pinhole and general projective, with estimation helpers.
+
+The three cameras share one interface (:class:`Camera`): ``project``, ``matrix`` (3 x 4),
+``params`` / ``with_params`` / ``n_params``, analytic ``jacobian_params`` and
+``jacobian_points``, and JSON-able ``pose_dict`` / ``to_dict`` (inverse: :func:`camera_from_dict`).
+The estimators follow Hartley & Zisserman, *Multiple View Geometry* (2nd ed., "H&Z") and the
+``fitting`` namespace of the eos library.
+
+Conventions
+-----------
+* **Model coordinates** (CANDIDE-3): x to the face's left (the viewer's right), y up, z out of
+  the face toward the viewer.
+* **Camera coordinates** are OpenCV's: x right, y down, z forward (away from the camera, into
+  the scene). A point is in front of the camera when its camera z is positive.
+* **Image pixels**: x right, y down, 0-based, pixel *centres* at integer coordinates (as in the
+  iBUG ``.pts`` files). The centre of a ``w`` x ``h`` image is therefore ``((w-1)/2, (h-1)/2)``,
+  which :meth:`PinholeCamera.for_image` uses as default principal point.
+* **Rotation**: ``R`` maps model to camera coordinates, ``X_cam = R @ X + t``. Rotations are
+  parametrised by an axis-angle vector ``rvec`` (radians, Rodrigues). A frontal face (looking
+  straight into the camera, upright) has ``R = R_FRONTAL = diag(1, -1, -1)`` (180 degrees about x).
+* **Head pose** yaw/pitch/roll in degrees is relative to the frontal pose:
+  ``R = R_FRONTAL @ R_head`` with ``R_head = R_y(yaw) @ R_x(pitch) @ R_z(roll)``, where
+  ``R_x, R_y, R_z`` are the usual right-handed rotations about the *model* axes. Hence
+
+  - positive **yaw** turns the face toward its own left: the nose tip ``(0, 0, 1)`` moves to
+    model +x, i.e. to the viewer's right (larger pixel x);
+  - positive **pitch** tilts the face down (looking down, chin toward the chest): the nose tip
+    moves to model -y, i.e. down in the image (larger pixel y);
+  - positive **roll** rotates the face counter-clockwise as seen in the image: the point
+    ``(1, 0, 0)`` (face's left, viewer's right) moves up (smaller pixel y).
+
+  The decomposition is unique for ``|pitch| < 90``; at ``|pitch| = 90`` (gimbal lock) roll is
+  set to 0.
+
+Shapes: every projection function takes ``X`` of shape (N, 3) or (B, N, 3) and returns (N, 2) or
+(B, N, 2); Jacobians have shape (..., N, 2, n_params) and (..., N, 2, 3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import (
+    axis_angle_from_matrix,
+    euler_from_rotation,
+    rotation_matrix,
+    rotation_matrix_jacobian,
+)
+
+__all__ = [
+    "Camera",
+    "WeakPerspectiveCamera",
+    "PinholeCamera",
+    "ProjectiveCamera",
+    "decompose_projective",
+    "projective_to_pinhole",
+    "reprojection_rmse",
+    "camera_from_dict",
+]
+
+
+
+# --------------------------------------------------------------------------------------------
+# cameras
+# --------------------------------------------------------------------------------------------
+
+
+def _points(X: Any) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    if X.ndim not in (2, 3) or X.shape[-1] != 3:
+        raise InputError(f"3D points must have shape (N, 3) or (B, N, 3), got {X.shape}")
+    return X
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _frozen_array(value: Any, shape: tuple, name: str) -> np.ndarray:
+    a = np.array(value, dtype=float)
+    if a.shape != shape:
+        raise InputError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name} contains NaN or infinite values")
+    a.setflags(write=False)
+    return a
+
+
+def _positive(value: Any, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise InputError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+def _check_params(p: Any, n: int, cls: str) -> np.ndarray:
+    p = np.asarray(p, dtype=float)
+    if p.shape != (n,):
+        raise InputError(f"{cls} parameters must have shape ({n},), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"{cls} parameters contain NaN or infinite values")
+    return p
+
+
+def _rotation_jacobian_points(R_jac: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``d(R X)/d rvec`` for points X (..., N, 3) -> (..., N, 3, 3) (last axis: rvec)."""
+    return np.einsum("abi,...nb->...nai", R_jac, X)
+
+
+def _pose_entries(R: np.ndarray, rvec: np.ndarray) -> dict:
+    yaw, pitch, roll = euler_from_rotation(R)
+    return {
+        "rotation": R.tolist(),
+        "rvec": rvec.tolist(),
+        "yaw": yaw,
+        "pitch": pitch,
+        "roll": roll,
+    }
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """Interface shared by :class:`WeakPerspectiveCamera`, :class:`PinholeCamera` and
+    :class:`ProjectiveCamera`."""
+
+    @property
+    def matrix(self) -> np.ndarray: ...  # (3, 4)
+    @property
+    def params(self) -> np.ndarray: ...
+    @property
+    def n_params(self) -> int: ...
+    def with_params(self, p: Any) -> Camera: ...
+    def project(self, X: Any) -> np.ndarray: ...
+    def jacobian_params(self, X: Any) -> np.ndarray: ...
+    def jacobian_points(self, X: Any) -> np.ndarray: ...
+    def linearize(self, X: Any) -> tuple: ...  # (x, jacobian_points, jacobian_params)
+    def pose_dict(self) -> dict: ...
+    def to_dict(self) -> dict: ...
+
+
+class _Rotated:
+    """The rotation ``R`` of a camera with an axis-angle ``rvec``, and its Jacobian, cached."""
+
+    @cached_property
+    def R(self) -> np.ndarray:
+        """Rotation matrix (3, 3), read-only."""
+        return _readonly(rotation_matrix(self.rvec))
+
+    @cached_property
+    def _R_jac(self) -> np.ndarray:
+        return _readonly(rotation_matrix_jacobian(self.rvec))
+
+
+@dataclass(frozen=True, eq=False)
+class WeakPerspectiveCamera(_Rotated):
+    """Scaled orthographic camera: ``x = scale * (R X)[:2] + t``.
+
+    Parameters ``[rvec (3), scale, tx, ty]``. Since camera coordinates are OpenCV's (y down),
+    ``x`` is directly in pixels.
+
+    Attributes
+    ----------
+    rvec : ndarray, shape (3,)
+        Axis-angle rotation, model to camera (radians).
+    scale : float
+        Pixels per model unit (> 0).
+    t : ndarray, shape (2,)
+        Image translation in pixels.
+    """
+
+    rvec: np.ndarray
+    scale: float
+    t: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "rvec", _frozen_array(self.rvec, (3,), "rvec"))
+        object.__setattr__(self, "scale", _positive(self.scale, "scale"))
+        object.__setattr__(self, "t", _frozen_array(self.t, (2,), "t"))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """Affine camera matrix ``[[s R_1, tx], [s R_2, ty], [0, 0, 0, 1]]`` (H&Z Eq. 6.22)."""
+        P = np.zeros((3, 4))
+        P[:2, :3] = self.scale * self.R[:2]
+        P[:2, 3] = self.t
+        P[2, 3] = 1.0
+        return P
+
+    @property
+    def n_params(self) -> int:
+        return 6
+
+    @property
+    def params(self) -> np.ndarray:
+        """``[rvec (3), scale, tx, ty]``."""
+        return np.concatenate([self.rvec, [self.scale], self.t])
+
+    def with_params(self, p: Any) -> WeakPerspectiveCamera:
+        """A camera with parameters ``p`` (as :attr:`params`)."""
+        p = _check_params(p, 6, "WeakPerspectiveCamera")
+        return WeakPerspectiveCamera(p[:3], p[3], p[4:6])
+
+    def project(self, X: Any) -> np.ndarray:
+        """Project points (..., N, 3) to pixels (..., N, 2): ``x = s (R X)_{xy} + t``."""
+        X = _points(X)
+        return self.scale * (X @ self.R[:2].T) + self.t
+
+    def jacobian_params(self, X: Any) -> np.ndarray:
+        """``d x / d params``, shape (..., N, 2, 6)."""
+        X = _points(X)
+        R = self.R
+        J = np.zeros(X.shape[:-1] + (2, 6))
+        J[..., :3] = self.scale * _rotation_jacobian_points(self._R_jac, X)[..., :2, :]
+        J[..., 3] = X @ R[:2].T
+        J[..., 0, 4] = 1.0
+        J[..., 1, 5] = 1.0
+        return J
+
+    def jacobian_points(self, X: Any) -> np.ndarray:
+        """``d x / d X``, shape (..., N, 2, 3)."""
+        X = _points(X)
+        return np.broadcast_to(self.scale * self.R[:2], X.shape[:-1] + (2, 3)).copy()
+
+    def linearize(self, X: Any):
+        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
+        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
+
+    def pose_dict(self) -> dict:
+        """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation, scale."""
+        d = {"model": "weak_perspective", "matrix": self.matrix.tolist()}
+        d.update(_pose_entries(self.R, self.rvec))
+        d.update({"translation": self.t.tolist(), "scale": self.scale})
+        return d
+
+    def to_dict(self) -> dict:
+        """JSON-able description; :func:`camera_from_dict` inverts it."""
+        return self.pose_dict()
+
+
+@dataclass(frozen=True, eq=False)
+class PinholeCamera(_Rotated):
+    """Pinhole camera: ``x = f (R X + t)_{xy} / (R X + t)_z + c`` (square pixels, no skew).
+
+    Parameters are ``[rvec (3), t (3)]``, plus ``focal_length`` as 7th entry when
+    ``estimate_focal`` is true (the principal point is never a parameter).
+
+    Attributes
+    ----------
+    rvec : ndarray, shape (3,)
+        Axis-angle rotation, model to camera (radians).
+    t : ndarray, shape (3,)
+        Translation in camera coordinates (model units); the camera centre in model
+        coordinates is ``-R.T @ t``.
+    focal_length : float
+        In pixels (> 0).
+    principal_point : ndarray, shape (2,)
+        In pixels.
+    estimate_focal : bool
+        Whether :attr:`params` includes the focal length.
+
+    Notes
+    -----
+    Points at or behind the camera (camera z <= 0) are projected by the formula anyway;
+    use :meth:`depth` to check.
+    """
+
+    rvec: np.ndarray
+    t: np.ndarray
+    focal_length: float
+    principal_point: np.ndarray
+    estimate_focal: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "rvec", _frozen_array(self.rvec, (3,), "rvec"))
+        object.__setattr__(self, "t", _frozen_array(self.t, (3,), "t"))
+        object.__setattr__(self, "focal_length", _positive(self.focal_length, "focal_length"))
+        object.__setattr__(self, "principal_point",
+                           _frozen_array(self.principal_point, (2,), "principal_point"))
+        object.__setattr__(self, "estimate_focal", bool(self.estimate_focal))
+
+    @classmethod
+    def for_image(cls, rvec: Any, t: Any, focal_length: float, width: int, height: int,
+                  estimate_focal: bool = False) -> PinholeCamera:
+        """Camera for a ``width`` x ``height`` image with the principal point at its centre,
+        ``((width - 1) / 2, (height - 1) / 2)`` (0-based pixel-centre coordinates)."""
+        w, h = _positive(width, "width"), _positive(height, "height")
+        return cls(rvec, t, focal_length, [(w - 1) / 2, (h - 1) / 2], estimate_focal)
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsic matrix (3, 3)."""
+        f, (cx, cy) = self.focal_length, self.principal_point
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """Camera matrix ``K [R | t]`` (H&Z Eq. 6.8)."""
+        return self.K @ np.column_stack([self.R, self.t])
+
+    @property
+    def camera_center(self) -> np.ndarray:
+        """Camera centre in model coordinates, ``-R.T t``."""
+        return -self.R.T @ self.t
+
+    @property
+    def n_params(self) -> int:
+        return 7 if self.estimate_focal else 6
+
+    @property
+    def params(self) -> np.ndarray:
+        """``[rvec (3), t (3)]`` (+ ``[focal_length]`` when ``estimate_focal``)."""
+        p = [self.rvec, self.t] + ([[self.focal_length]] if self.estimate_focal else [])
+        return np.concatenate(p)
+
+    def with_params(self, p: Any) -> PinholeCamera:
+        """A camera with parameters ``p`` (as :attr:`params`); other fields kept."""
+        p = _check_params(p, self.n_params, "PinholeCamera")
+        f = p[6] if self.estimate_focal else self.focal_length
+        return PinholeCamera(p[:3], p[3:6], f, self.principal_point, self.estimate_focal)
+
+    def depth(self, X: Any) -> np.ndarray:
+        """Camera z of the points (..., N); positive means in front of the camera."""
+        X = _points(X)
+        return X @ self.R[2] + self.t[2]
+
+    def project(self, X: Any) -> np.ndarray:
+        """Project points (..., N, 3) to pixels (..., N, 2)."""
+        X = _points(X)
+        Xc = X @ self.R.T + self.t
+        return self.focal_length * Xc[..., :2] / Xc[..., 2:3] + self.principal_point
+
+    def _dproj(self, Xc: np.ndarray) -> np.ndarray:
+        """``d x / d X_cam`` (..., N, 2, 3)."""
+        z = Xc[..., 2]
+        g = self.focal_length / z
+        D = np.zeros(Xc.shape[:-1] + (2, 3))
+        D[..., 0, 0] = g
+        D[..., 1, 1] = g
+        D[..., 0, 2] = -g * Xc[..., 0] / z
+        D[..., 1, 2] = -g * Xc[..., 1] / z
+        return D
+
+    def jacobian_params(self, X: Any) -> np.ndarray:
+        """``d x / d params``, shape (..., N, 2, 6 or 7)."""
+        X = _points(X)
+        Xc = X @ self.R.T + self.t
+        D = self._dproj(Xc)
+        J = np.zeros(X.shape[:-1] + (2, self.n_params))
+        J[..., :3] = D @ _rotation_jacobian_points(self._R_jac, X)
+        J[..., 3:6] = D
+        if self.estimate_focal:
+            J[..., 6] = Xc[..., :2] / Xc[..., 2:3]
+        return J
+
+    def jacobian_points(self, X: Any) -> np.ndarray:
+        """``d x / d X``, shape (..., N, 2, 3)."""
+        X = _points(X)
+        R = self.R
+        return self._dproj(X @ R.T + self.t) @ R
+
+    def linearize(self, X: Any):
+        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
+        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
+
+    def pose_dict(self) -> dict:
+        """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation,
+        camera centre, focal length and principal point (pixels)."""
+        d = {"model": "pinhole", "matrix": self.matrix.tolist()}
+        d.update(_pose_entries(self.R, self.rvec))
+        d.update({
+            "translation": self.t.tolist(),
+            "camera_center": self.camera_center.tolist(),
+            "focal_length": self.focal_length,
+            "principal_point": self.principal_point.tolist(),
+        })
+        return d
+
+    def to_dict(self) -> dict:
+        """JSON-able description; :func:`camera_from_dict` inverts it."""
+        d = self.pose_dict()
+        d["estimate_focal"] = self.estimate_focal
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class ProjectiveCamera:
+    """General projective camera ``x ~ P [X; 1]`` (H&Z Eq. 6.11); parameters: P row-major.
+
+    Attributes
+    ----------
+    P : ndarray, shape (3, 4)
+    """
+
+    P: np.ndarray
+
+    def __post_init__(self):
+        P = _frozen_array(self.P, (3, 4), "P")
+        if np.linalg.matrix_rank(P) < 3:
+            raise InputError("camera matrix P must have rank 3")
+        object.__setattr__(self, "P", P)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return self.P.copy()
+
+    @property
+    def n_params(self) -> int:
+        return 12
+
+    @property
+    def params(self) -> np.ndarray:
+        """The 12 entries of P, row-major."""
+        return self.P.ravel().copy()
+
+    def with_params(self, p: Any) -> ProjectiveCamera:
+        return ProjectiveCamera(_check_params(p, 12, "ProjectiveCamera").reshape(3, 4))
+
+    @classmethod
+    def _trusted(cls, P: np.ndarray) -> ProjectiveCamera:
+        """Construct without validation, for solvers updating an already valid camera by a
+        small finite step (the caller checks the outcome's cost)."""
+        obj = object.__new__(cls)
+        P = np.array(P, dtype=float).reshape(3, 4)
+        P.setflags(write=False)
+        object.__setattr__(obj, "P", P)
+        return obj
+
+    def _homogeneous(self, X: np.ndarray):
+        Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
+        q = Xh @ self.P.T  # (..., N, 3)
+        return Xh, q[..., :2] / q[..., 2:3], q[..., 2]
+
+    def project(self, X: Any) -> np.ndarray:
+        """Project points (..., N, 3) to pixels (..., N, 2)."""
+        return self._homogeneous(_points(X))[1]
+
+    def jacobian_params(self, X: Any) -> np.ndarray:
+        """``d x / d vec(P)`` (row-major), shape (..., N, 2, 12)."""
+        Xh, x, w = self._homogeneous(_points(X))
+        Xw = Xh / w[..., None]
+        J = np.zeros(Xh.shape[:-1] + (2, 12))
+        J[..., 0, 0:4] = Xw
+        J[..., 1, 4:8] = Xw
+        J[..., 8:12] = -x[..., :, None] * Xw[..., None, :]
+        return J
+
+    def jacobian_points(self, X: Any) -> np.ndarray:
+        """``d x / d X``, shape (..., N, 2, 3)."""
+        Xh, x, w = self._homogeneous(_points(X))
+        M = self.P[:, :3]
+        return (M[:2] - x[..., :, None] * M[2]) / w[..., None, None]
+
+    def linearize(self, X: Any):
+        """Projections and both Jacobians at once (one homogeneous pass).
+
+        Returns
+        -------
+        x : ndarray (..., N, 2)
+        J_points : ndarray (..., N, 2, 3)
+        J_params : ndarray (..., N, 2, 12)
+        """
+        Xh, x, w = self._homogeneous(_points(X))
+        M = self.P[:, :3]
+        winv = 1.0 / w[..., None]
+        Jx = (M[:2] - x[..., :, None] * M[2]) * winv[..., None]
+        Xw = Xh * winv
+        Jp = np.zeros(Xh.shape[:-1] + (2, 12))
+        Jp[..., 0, 0:4] = Xw
+        Jp[..., 1, 4:8] = Xw
+        Jp[..., 8:12] = -x[..., :, None] * Xw[..., None, :]
+        return x, Jx, Jp
+
+    def pose_dict(self) -> dict:
+        """JSON-able: the matrix and, for a finite camera (left 3x3 block invertible), its
+        decomposition (see :func:`decompose_projective`): rotation, rvec, yaw/pitch/roll,
+        translation, intrinsics ``K``, focal length (mean of fx, fy) and principal point.
+        For an affine camera these entries are ``None``."""
+        d: dict[str, Any] = {"model": "projective", "matrix": self.P.tolist()}
+        try:
+            K, R, t = decompose_projective(self.P)
+        except InputError:
+            d.update(dict.fromkeys(("rotation", "rvec", "yaw", "pitch", "roll", "translation",
+                                    "intrinsics", "focal_length", "principal_point")))
+            return d
+        d.update(_pose_entries(R, axis_angle_from_matrix(R)))
+        d.update({
+            "translation": t.tolist(),
+            "intrinsics": K.tolist(),
+            "focal_length": float((K[0, 0] + K[1, 1]) / 2),
+            "principal_point": K[:2, 2].tolist(),
+        })
+        return d
+
+    def to_dict(self) -> dict:
+        """JSON-able description; :func:`camera_from_dict` inverts it."""
+        return self.pose_dict()
+
+
+def camera_from_dict(d: Any) -> WeakPerspectiveCamera | PinholeCamera | ProjectiveCamera:
+    """Rebuild a camera from its :meth:`to_dict` output.
+
+    Parameters
+    ----------
+    d : dict
+        With ``"model"`` one of ``weak_perspective``, ``pinhole``, ``projective``.
+
+    Returns
+    -------
+    Camera
+
+    Raises
+    ------
+    InputError
+        On a missing key, unknown model or bad value.
+    """
+    if not isinstance(d, dict):
+        raise InputError(f"camera description must be a mapping, got {type(d).__name__}")
+    model = d.get("model")
+    try:
+        if model == "weak_perspective":
+            return WeakPerspectiveCamera(d["rvec"], d["scale"], d["translation"])
+        if model == "pinhole":
+            return PinholeCamera(d["rvec"], d["translation"], d["focal_length"],
+                                 d["principal_point"], bool(d.get("estimate_focal", False)))
+        if model == "projective":
+            return ProjectiveCamera(d["matrix"])
+    except KeyError as e:
+        raise InputError(f"camera description ({model}) lacks the key {e.args[0]!r}") from None
+    except (TypeError, ValueError) as e:
+        if isinstance(e, InputError):
+            raise
+        raise InputError(f"bad camera description ({model}): {e}") from None
+    raise InputError(f"unknown camera model {model!r} (expected weak_perspective, pinhole "
+                     "or projective)")
+
+
+def decompose_projective(P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a finite camera ``P ~ K [R | t]`` (H&Z §6.2.4) by RQ decomposition.
+
+    ``P`` is first negated if ``det P[:, :3] < 0``; then ``K`` is made to have a positive
+    diagonal (flipping signs of rows of ``R``) and ``K[2, 2] = 1``, which makes ``det R = +1``.
+    With that sign, points with ``P[2] @ [X; 1] > 0`` are in front of the camera.
+
+    Parameters
+    ----------
+    P : array_like, shape (3, 4)
+
+    Returns
+    -------
+    K : ndarray (3, 3)
+        Upper triangular, positive diagonal, ``K[2, 2] = 1`` (may have skew ``K[0, 1]``).
+    R : ndarray (3, 3)
+        Rotation, model to camera.
+    t : ndarray (3,)
+        Translation, ``X_cam = R X + t``.
+
+    Raises
+    ------
+    InputError
+        If ``P`` is not 3 x 4 finite, or its left 3 x 3 block is singular (an affine camera
+        or a degenerate matrix).
+    """
+    P = np.asarray(P, dtype=float)
+    if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+        raise InputError(f"camera matrix must be a finite 3x4 array, got shape {P.shape}")
+    M = P[:, :3]
+    det = np.linalg.det(M)
+    scale = np.linalg.norm(M)
+    if scale == 0 or abs(det) <= 1e-12 * scale**3:
+        raise InputError("camera matrix is not a finite camera (left 3x3 block singular); "
+                         "cannot decompose into K, R, t")
+    if det < 0:
+        P = -P
+        M = -M
+    K, R = scipy.linalg.rq(M)
+    D = np.diag(np.sign(np.diag(K)))
+    K = K @ D
+    R = D @ R
+    lam = K[2, 2]
+    K = K / lam
+    t = np.linalg.solve(K, P[:, 3] / lam)
+    return K, R, t
+
+
+def projective_to_pinhole(P: Any, estimate_focal: bool = False) -> PinholeCamera:
+    """Nearest :class:`PinholeCamera` of a finite projective camera.
+
+    Decomposes ``P`` (:func:`decompose_projective`) and keeps ``R``, ``t``, the principal point
+    ``K[:2, 2]`` and the focal length ``(fx + fy) / 2``; the skew ``K[0, 1]`` and the aspect
+    ratio ``fy / fx`` are discarded, so the result reproduces ``P`` exactly only if ``K`` has
+    no skew and square pixels.
+
+    Parameters
+    ----------
+    P : array_like, shape (3, 4)
+    estimate_focal : bool
+        Passed on to the camera.
+
+    Returns
+    -------
+    PinholeCamera
+    """
+    K, R, t = decompose_projective(P)
+    f = (K[0, 0] + K[1, 1]) / 2
+    return PinholeCamera(axis_angle_from_matrix(R), t, f, K[:2, 2], estimate_focal)
+
+
+def reprojection_rmse(camera: Camera, X: Any, x: Any) -> float:
+    """Root-mean-square pixel distance between ``camera.project(X)`` and ``x``.
+
+    Parameters
+    ----------
+    camera : Camera
+    X : array_like, shape (N, 3)
+    x : array_like, shape (N, 2)
+
+    Returns
+    -------
+    float
+    """
+    d = camera.project(X) - np.asarray(x, dtype=float)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=-1))))

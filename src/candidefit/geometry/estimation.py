@@ -1,0 +1,343 @@
+"""Camera estimation from 3D-2D correspondences: the normalised DLT (H&Z Algorithm 7.1),
+the closed-form weak-perspective camera (H&Z Algorithm 7.2) and the pinhole pose by
+nonlinear least squares.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from candidefit.errors import FitError, InputError
+from candidefit.geometry.cameras import (
+    PinholeCamera,
+    WeakPerspectiveCamera,
+    _frozen_array,
+    _positive,
+    decompose_projective,
+)
+from candidefit.geometry.rotations import axis_angle_from_matrix
+
+__all__ = [
+    "estimate_projective_dlt",
+    "estimate_weak_perspective",
+    "estimate_pinhole",
+]
+
+_COPLANAR_TOL = 1e-6  # relative smallest/largest singular value of centred points
+_NULLSPACE_TOL = 1e-10  # relative second-smallest singular value of the DLT matrix
+
+
+# --------------------------------------------------------------------------------------------
+# estimation
+# --------------------------------------------------------------------------------------------
+
+
+def _correspondences(X: Any, x: Any, weights: Any, min_points: int, what: str):
+    X = np.asarray(X, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise InputError(f"{what}: 3D points must have shape (N, 3), got {X.shape}")
+    if x.ndim != 2 or x.shape[1] != 2:
+        raise InputError(f"{what}: image points must have shape (N, 2), got {x.shape}")
+    if len(X) != len(x):
+        raise InputError(f"{what}: {len(X)} 3D points but {len(x)} image points")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(x))):
+        raise InputError(f"{what}: points contain NaN or infinite values")
+    if weights is None:
+        w = np.ones(len(X))
+    else:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (len(X),):
+            raise InputError(f"{what}: weights must have shape ({len(X)},), got {w.shape}")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise InputError(f"{what}: weights must be finite and non-negative")
+    n_used = int(np.count_nonzero(w > 0))
+    if n_used < min_points:
+        raise InputError(f"{what} needs at least {min_points} point correspondences "
+                         f"(with positive weight), got {n_used}")
+    return X, x, w
+
+
+def _check_spread(X: np.ndarray, w: np.ndarray, what: str, dims: int) -> None:
+    """Raise InputError when the (weighted) points are all equal, collinear or (3D) coplanar."""
+    used = w > 0
+    Y = X[used] - np.average(X[used], axis=0, weights=w[used])
+    s = np.linalg.svd(Y * np.sqrt(w[used])[:, None], compute_uv=False)
+    kind = "3D points" if dims == 3 else "image points"
+    if s[0] <= 1e-12 * max(1.0, np.abs(X[used]).max()):
+        raise InputError(f"{what}: all {kind} coincide")
+    if s[1] < _COPLANAR_TOL * s[0]:
+        raise InputError(f"{what}: the {kind} are collinear (degenerate configuration)")
+    if dims == 3 and s[2] < _COPLANAR_TOL * s[0]:
+        raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
+
+
+def _normaliser(Y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid to 0 and the mean
+    distance to sqrt(dim)."""
+    d = Y.shape[1]
+    wsum = w.sum()
+    c = (w @ Y) / wsum
+    mean_dist = (w @ np.sqrt(np.einsum("ij,ij->i", Y - c, Y - c))) / wsum
+    s = math.sqrt(d) / mean_dist
+    T = np.eye(d + 1)
+    T[:d, :d] *= s
+    T[:d, d] = -s * c
+    return T
+
+
+def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
+    """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
+
+    Both point sets are normalised isotropically (centroid at 0, mean distance sqrt(3) resp.
+    sqrt(2)), the homogeneous system ``A p = 0`` (two rows per point) is solved by SVD and the
+    normalisation is undone. The result is scaled so that ``|P[2, :3]| = 1`` and
+    ``det P[:, :3] > 0``; then ``P[2] @ [X; 1]`` is the depth of ``X`` (positive in front).
+
+    Parameters
+    ----------
+    X : array_like, shape (N, 3)
+        3D points, N >= 6, not all on one plane.
+    x : array_like, shape (N, 2)
+        Their pixel positions.
+    weights : array_like, shape (N,), optional
+        Non-negative weights multiplying each point's squared algebraic residual (0 drops it).
+    validate : bool
+        Check shapes, finiteness and degeneracy first (default). An iterative caller that has
+        validated the same point configuration once may pass False to skip the checks.
+
+    Returns
+    -------
+    ndarray, shape (3, 4)
+
+    Raises
+    ------
+    InputError
+        Fewer than 6 points, NaN/inf, mismatched shapes, 3D points collinear or coplanar,
+        image points collinear, or a solution that is not unique (second-smallest singular
+        value of the DLT matrix below 1e-10 relative).
+    """
+    what = "projective DLT"
+    if validate:
+        X, x, w = _correspondences(X, x, weights, 6, what)
+        _check_spread(X, w, what, 3)
+        _check_spread(x, w, what, 2)
+        used = w > 0
+        X, x, w = X[used], x[used], w[used]
+    else:
+        X, x = np.asarray(X, dtype=float), np.asarray(x, dtype=float)
+        w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
+    U = _normaliser(X, w)
+    T = _normaliser(x, w)
+    n = len(X)
+    A = np.zeros((2 * n, 12))
+    Xh = A[:n, 0:4]  # rows u: [Xh, 0, -u Xh]; rows v: [0, Xh, -v Xh]
+    Xh[:, :3] = X * U[0, 0] + U[:3, 3]
+    Xh[:, 3] = 1.0
+    A[n:, 4:8] = Xh
+    xn = x * T[0, 0] + T[:2, 2]
+    A[:n, 8:12] = -xn[:, :1] * Xh
+    A[n:, 8:12] = -xn[:, 1:] * Xh
+    if weights is not None:
+        sw = np.sqrt(w)
+        A *= np.concatenate([sw, sw])[:, None]
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if s[-2] < _NULLSPACE_TOL * s[0]:
+        raise InputError(f"{what}: the correspondences do not determine a unique camera "
+                         "(degenerate configuration)")
+    Pn = Vt[-1].reshape(3, 4)
+    P = np.linalg.solve(T, Pn @ U)
+    n3 = np.linalg.norm(P[2, :3])
+    P = P / (n3 if n3 > 1e-12 * np.linalg.norm(P) else np.linalg.norm(P))
+    det = np.linalg.det(P[:, :3])
+    if abs(det) > 1e-12:
+        sign = np.sign(det)
+    else:  # affine-like: make the points' homogeneous coordinate positive
+        sign = np.sign(np.mean(np.column_stack([X, np.ones(len(X))]) @ P[2])) or 1.0
+    return P * sign
+
+
+def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:
+    """Nearest ``s [r1; r2]`` (orthonormal rows) to a 2x3 matrix ``A`` in the Frobenius norm."""
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    R2 = U @ Vt
+    R = np.vstack([R2, np.cross(R2[0], R2[1])])
+    return R, float(sv.mean())
+
+
+def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
+                              refine: bool = False) -> WeakPerspectiveCamera:
+    """Closed-form weak-perspective camera, e.g. as an initialisation.
+
+    Solves the (weighted) affine least squares ``x ≈ A X + b`` (H&Z Algorithm 7.2, Gold
+    Standard for affine cameras, with centred points), then replaces ``A`` by the nearest
+    scaled rotation ``s R[:2]`` (SVD ``A = U Σ V^T`` -> ``R[:2] = U V^T``, ``s = mean(Σ)``,
+    ``R[2] = R[0] x R[1]``) and sets ``t = x̄ - s R[:2] X̄``.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, 3)
+        3D points, N >= 4, not coplanar.
+    x : array_like, shape (N, 2)
+    weights : array_like, shape (N,), optional
+        Non-negative weights of the squared residuals.
+    refine : bool
+        If true, polish the closed-form result by nonlinear least squares of the reprojection
+        error (analytic Jacobian).
+
+    Returns
+    -------
+    WeakPerspectiveCamera
+
+    Raises
+    ------
+    InputError
+        Too few points, NaN/inf, coplanar 3D points or collinear image points.
+    """
+    what = "weak-perspective estimate"
+    X, x, w = _correspondences(X, x, weights, 4, what)
+    _check_spread(X, w, what, 3)
+    _check_spread(x, w, what, 2)
+    Xm = np.average(X, axis=0, weights=w)
+    xm = np.average(x, axis=0, weights=w)
+    sw = np.sqrt(w)[:, None]
+    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
+    R, s = _nearest_rotation_rows(At.T)
+    cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, xm - s * R[:2] @ Xm)
+    if refine:
+        cam, _ = _refine(cam, X, x, w)
+    return cam
+
+
+def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0, focal_range=None):
+    """Minimise the weighted reprojection error over ``cam.params`` (analytic Jacobian); an
+    estimated focal length stays inside ``focal_range`` (lo, hi) when given."""
+    sw = np.sqrt(w)[:, None, None]
+
+    def fun(p):
+        return ((cam.with_params(p).project(X) - x) * sw[..., 0]).ravel()
+
+    def jac(p):
+        return (cam.with_params(p).jacobian_params(X) * sw).reshape(-1, cam.n_params)
+
+    # keep the scale / focal length positive during the iterations (bounded trust region)
+    p0 = cam.params
+    lower = np.full(cam.n_params, -np.inf)
+    upper = np.full(cam.n_params, np.inf)
+    if isinstance(cam, WeakPerspectiveCamera):
+        lower[3] = 1e-6 * p0[3]
+    elif isinstance(cam, PinholeCamera) and cam.estimate_focal:
+        lower[6] = 1e-6 * p0[6]
+        if focal_range is not None:
+            lower[6], upper[6] = focal_range
+            p0 = p0.copy()
+            p0[6] = min(max(p0[6], focal_range[0] * (1 + 1e-9)), focal_range[1] * (1 - 1e-9))
+    res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, upper), method="trf",
+                                       loss=loss, f_scale=f_scale, x_scale="jac", ftol=1e-14,
+                                       xtol=1e-14, gtol=1e-14, max_nfev=200)
+    try:
+        return cam.with_params(res.x), float(res.cost)
+    except InputError:  # e.g. a negative scale or focal length: keep the start
+        return cam, math.inf
+
+
+def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
+                     weights: Any = None, initial: PinholeCamera | None = None,
+                     loss: str = "linear", f_scale: float = 1.0,
+                     focal_range: tuple[float, float] | None = None) -> PinholeCamera:
+    """Pinhole pose (and optionally focal length) minimising the reprojection error.
+
+    Minimises ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of it) over
+    ``[rvec, t]`` (+ ``f`` when ``focal_length`` is None) with
+    :func:`scipy.optimize.least_squares` and the analytic Jacobian. Starts are (a) the
+    normalised DLT decomposed into ``R`` and camera centre (:func:`estimate_projective_dlt`),
+    (b) the closed-form weak-perspective camera lifted to depth ``f / s``, and (c) ``initial``
+    if given; the solution with the lowest cost that has all points in front wins.
+
+    Parameters
+    ----------
+    X : array_like, shape (N, 3)
+        3D points (N >= 4; N >= 6 when the focal length is estimated).
+    x : array_like, shape (N, 2)
+        Pixel positions.
+    focal_length : float or None
+        Known focal length in pixels, or None to estimate it.
+    principal_point : array_like, shape (2,)
+        Known principal point in pixels (e.g. ``((w-1)/2, (h-1)/2)``).
+    weights : array_like, shape (N,), optional
+        Non-negative weights of the squared residuals.
+    initial : PinholeCamera, optional
+        An extra starting point.
+    loss, f_scale
+        Passed to :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, pixels).
+    focal_range : (float, float), optional
+        Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
+        undetermined and it would run towards infinity.
+
+    Returns
+    -------
+    PinholeCamera
+        With ``estimate_focal`` set when the focal length was estimated.
+
+    Raises
+    ------
+    InputError
+        Bad points or options (see :func:`estimate_projective_dlt`).
+    FitError
+        If no start converges to a pose with all points in front of the camera.
+    """
+    what = "pinhole pose estimate"
+    estimate_focal = focal_length is None
+    X, x, w = _correspondences(X, x, weights, 6 if estimate_focal else 4, what)
+    if principal_point is None:
+        raise InputError(f"{what}: principal_point is required (e.g. the image centre)")
+    c = _frozen_array(principal_point, (2,), "principal_point")
+    f0 = None if estimate_focal else _positive(focal_length, "focal_length")
+
+    starts: list[PinholeCamera] = []
+    dlt_error: InputError | None = None
+    try:
+        K, R, t = decompose_projective(estimate_projective_dlt(X, x, w))
+        if f0 is None:
+            f_dlt = (K[0, 0] + K[1, 1]) / 2
+            f_start = f_dlt if f_dlt > 0 else None
+        else:
+            f_start = f0
+        if f_start is not None:
+            C = -R.T @ t
+            starts.append(PinholeCamera(axis_angle_from_matrix(R), -R @ C, f_start, c,
+                                        estimate_focal))
+    except InputError as e:
+        dlt_error = e
+    if f0 is None and not starts and focal_range is not None:
+        # no finite DLT camera (e.g. an exactly orthographic view): start the focal length
+        # inside its range, from the weak-perspective pose
+        f0_range = math.sqrt(focal_range[0] * focal_range[1])
+    else:
+        f0_range = None
+    if f0 is not None or starts or f0_range is not None:
+        f_start = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
+        weak = estimate_weak_perspective(X, x, w)
+        tz = f_start / weak.scale
+        t_xy = (weak.t - c) / weak.scale
+        starts.append(PinholeCamera(weak.rvec, [t_xy[0], t_xy[1], tz], f_start, c,
+                                    estimate_focal))
+    if initial is not None:
+        starts.append(PinholeCamera(initial.rvec, initial.t, initial.focal_length, c,
+                                    estimate_focal))
+    if not starts:
+        raise dlt_error or InputError(f"{what}: no usable starting point")
+
+    best, best_cost = None, math.inf
+    for start in starts:
+        cam, cost = _refine(start, X, x, w, loss, f_scale, focal_range if estimate_focal else None)
+        if cost < best_cost and np.all(cam.depth(X) > 0):
+            best, best_cost = cam, cost
+    if best is None:
+        raise FitError(f"{what}: no pose with all points in front of the camera was found")
+    return best

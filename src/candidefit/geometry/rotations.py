@@ -1,0 +1,212 @@
+"""Rotations: axis-angle (Rodrigues) and its analytic Jacobian, head-pose Euler angles.
+
+Conventions are those of :mod:`candidefit.geometry.cameras`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from candidefit.errors import InputError
+
+__all__ = [
+    "R_FRONTAL",
+    "rotation_matrix",
+    "rotation_matrix_jacobian",
+    "axis_angle_from_matrix",
+    "euler_from_rotation",
+    "rotation_from_euler",
+    "euler_from_axis_angle",
+    "axis_angle_from_euler",
+]
+
+#: Rotation of a frontal, upright face: model (x left-of-face, y up, z to viewer) to OpenCV camera.
+R_FRONTAL = np.diag([1.0, -1.0, -1.0])
+R_FRONTAL.setflags(write=False)
+
+_SMALL_ANGLE = 1e-3  # below this |rvec| the Rodrigues coefficients use their Taylor series
+
+
+# --------------------------------------------------------------------------------------------
+# rotations
+# --------------------------------------------------------------------------------------------
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]_x`` of vectors ``v`` (..., 3) -> (..., 3, 3)."""
+    S = np.zeros(v.shape + (3,))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+_GENERATORS = _skew(np.eye(3))  # _GENERATORS[i] = [e_i]_x
+_GENERATORS.setflags(write=False)
+
+
+def _as_rvec(rvec: Any, name: str = "rvec") -> np.ndarray:
+    r = np.asarray(rvec, dtype=float)
+    if r.ndim == 0 or r.shape[-1] != 3:
+        raise InputError(f"{name} must have shape (3,) or (B, 3), got {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise InputError(f"{name} contains NaN or infinite values")
+    return r
+
+
+def rotation_matrix(rvec: Any) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (Rodrigues' formula).
+
+    Implements ``R = I + sin(θ) [k]_x + (1 - cos θ) [k]_x²`` with ``θ = |rvec|``, ``k = rvec/θ``.
+
+    Parameters
+    ----------
+    rvec : array_like, shape (3,) or (..., 3)
+        Axis-angle vector(s) in radians.
+
+    Returns
+    -------
+    ndarray, shape (3, 3) or (..., 3, 3)
+    """
+    r = _as_rvec(rvec)
+    flat = np.array(r.reshape(-1, 3))  # writeable copy: scipy rejects read-only buffers
+    R = Rotation.from_rotvec(flat).as_matrix()
+    return R.reshape(r.shape[:-1] + (3, 3))
+
+
+def _check_rotation(R: Any, name: str = "R") -> np.ndarray:
+    R = np.asarray(R, dtype=float)
+    if R.ndim < 2 or R.shape[-2:] != (3, 3):
+        raise InputError(f"{name} must have shape (3, 3) or (..., 3, 3), got {R.shape}")
+    if not np.all(np.isfinite(R)):
+        raise InputError(f"{name} contains NaN or infinite values")
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(initial=0.0)
+    if err > 1e-6 or np.any(np.linalg.det(R) <= 0):
+        raise InputError(f"{name} is not a rotation matrix (orthonormality error {err:.2g} "
+                         "or determinant not +1)")
+    return R
+
+
+def axis_angle_from_matrix(R: Any) -> np.ndarray:
+    """Axis-angle vector of a rotation matrix (inverse of :func:`rotation_matrix`).
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3) or (..., 3, 3)
+        Proper rotation matrices (orthonormal to 1e-6, determinant +1).
+
+    Returns
+    -------
+    ndarray, shape (3,) or (..., 3)
+        Axis-angle vectors with angle in [0, π].
+
+    Raises
+    ------
+    InputError
+        If ``R`` is not a rotation matrix.
+    """
+    R = _check_rotation(R)
+    out = Rotation.from_matrix(np.array(R.reshape(-1, 3, 3))).as_rotvec()
+    return out.reshape(R.shape[:-2] + (3,))
+
+
+def rotation_matrix_jacobian(rvec: Any) -> np.ndarray:
+    """Analytic derivative of the Rodrigues rotation matrix with respect to ``rvec``.
+
+    With ``K = [r]_x``, ``R = I + A(θ) K + B(θ) K²``, ``A = sin θ/θ``, ``B = (1 - cos θ)/θ²``,
+    ``dR/dr_i = C r_i K + A [e_i]_x + D r_i K² + B ([e_i]_x K + K [e_i]_x)`` where
+    ``C = A'/θ`` and ``D = B'/θ``. This equals Gallego & Yezzi (2015), Eq. (9), but stays exact
+    at ``rvec = 0`` (Taylor series of ``A, B, C, D`` for ``θ < 1e-3``), where it gives
+    ``dR/dr_i = [e_i]_x``.
+
+    Parameters
+    ----------
+    rvec : array_like, shape (3,) or (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (3, 3, 3) or (..., 3, 3, 3)
+        ``J[..., a, b, i] = dR[a, b] / d rvec[i]``.
+    """
+    r = _as_rvec(rvec)
+    th2 = np.sum(r * r, axis=-1)
+    th = np.sqrt(th2)
+    small = th < _SMALL_ANGLE
+    ts = np.where(small, 1.0, th)  # safe divisor
+    s, c = np.sin(ts), np.cos(ts)
+    A = np.where(small, 1 - th2 / 6 + th2**2 / 120, s / ts)
+    B = np.where(small, 0.5 - th2 / 24 + th2**2 / 720, (1 - c) / ts**2)
+    C = np.where(small, -1 / 3 + th2 / 30 - th2**2 / 840, (ts * c - s) / ts**3)
+    D = np.where(small, -1 / 12 + th2 / 180 - th2**2 / 6720, (ts * s - 2 * (1 - c)) / ts**4)
+    K = _skew(r)  # (..., 3, 3)
+    K2 = K @ K
+    E = np.broadcast_to(_GENERATORS, r.shape[:-1] + (3, 3, 3))  # E[..., i, :, :] = [e_i]_x
+    Kb = K[..., None, :, :]  # (..., 1, 3, 3)
+    K2b = K2[..., None, :, :]
+    ri = r[..., :, None, None]  # (..., 3, 1, 1)
+
+    def e(v):  # one coefficient per rotation -> (..., 1, 1, 1)
+        return v[..., None, None, None]
+
+    J = e(C) * ri * Kb + e(A) * E + e(D) * ri * K2b + e(B) * (E @ Kb + Kb @ E)
+    return np.moveaxis(J, -3, -1)  # (..., i, a, b) -> (..., a, b, i)
+
+
+def rotation_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:
+    """Camera rotation of a head pose: ``R = R_FRONTAL @ R_y(yaw) @ R_x(pitch) @ R_z(roll)``.
+
+    Parameters
+    ----------
+    yaw, pitch, roll : float or array_like (broadcast together)
+        Degrees; signs as in the module docstring (positive yaw: face turns to its own left,
+        positive pitch: face looks down, positive roll: counter-clockwise in the image).
+
+    Returns
+    -------
+    ndarray, shape (3, 3) or (..., 3, 3)
+    """
+    y, p, r = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (yaw, pitch, roll)))
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
+        raise InputError("yaw/pitch/roll contain NaN or infinite values")
+    ang = np.stack([y, p, r], axis=-1).reshape(-1, 3)
+    Rh = Rotation.from_euler("YXZ", ang, degrees=True).as_matrix()
+    return (R_FRONTAL @ Rh).reshape(y.shape + (3, 3))
+
+
+def euler_from_rotation(R: Any) -> tuple:
+    """Head pose ``(yaw, pitch, roll)`` in degrees of a camera rotation (inverse of
+    :func:`rotation_from_euler`).
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3) or (..., 3, 3)
+        Rotation from model to camera coordinates.
+
+    Returns
+    -------
+    yaw, pitch, roll : float (or ndarray for batches)
+        yaw and roll in (-180, 180], pitch in [-90, 90].
+    """
+    R = _check_rotation(R)
+    Rh = R_FRONTAL @ R  # R_FRONTAL is its own inverse
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # gimbal lock: roll set to 0, documented
+        ang = Rotation.from_matrix(np.array(Rh.reshape(-1, 3, 3))).as_euler("YXZ", degrees=True)
+    ang = ang.reshape(R.shape[:-2] + (3,))
+    if ang.ndim == 1:
+        return float(ang[0]), float(ang[1]), float(ang[2])
+    return ang[..., 0], ang[..., 1], ang[..., 2]
+
+
+def euler_from_axis_angle(rvec: Any) -> tuple:
+    """Head pose ``(yaw, pitch, roll)`` in degrees of a camera rotation given as axis-angle."""
+    return euler_from_rotation(rotation_matrix(rvec))
+
+
+def axis_angle_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:
+    """Axis-angle vector (radians) of the camera rotation of a head pose (degrees)."""
+    return axis_angle_from_matrix(rotation_from_euler(yaw, pitch, roll))

@@ -1,0 +1,199 @@
+"""The commit protocol of a result's files: :class:`FileSet` writes them beside each other and
+commits them together, its JSON manifest last.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from candidefit.errors import InputError
+from candidefit.util.atomic import _publishable, _unlink, temp_path
+from candidefit.util.signals import signals_deferred
+
+__all__ = [
+    "FileSet",
+]
+
+# --------------------------------------------------------------------------- sets of files
+
+
+@contextmanager
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive ``flock`` on the folder itself (no lock file), held during a commit."""
+    import fcntl
+
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError:
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:  # a file system without flock: commit unlocked
+            pass
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _sha256(path: Path) -> tuple[int, str]:
+    h = hashlib.sha256()
+    n = 0
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+            n += len(block)
+    return n, h.hexdigest()
+
+
+def listed_files(manifest: str | Path) -> list[str]:
+    """File names (in the manifest's folder) a JSON manifest written by :class:`FileSet` lists.
+
+    Reads ``outputs.files[*].name``; an older manifest's ``outputs`` paths (``overlay``,
+    ``meshes``, ``table``, ``video``) are read by their base names. A missing or unreadable
+    manifest lists nothing.
+    """
+    try:
+        d = json.loads(Path(manifest).read_text(encoding="utf-8"))
+        out = d.get("outputs") or {}
+    except (OSError, ValueError, AttributeError):
+        return []
+    if not isinstance(out, dict):
+        return []
+    if isinstance(out.get("files"), list):
+        return [f["name"] for f in out["files"] if isinstance(f, dict) and isinstance(f.get("name"), str)]
+    names = []
+    for key in ("overlay", "video", "meshes", "table"):
+        v = out.get(key)
+        for p in v if isinstance(v, list) else [v]:
+            if isinstance(p, str):
+                names.append(os.path.basename(p))
+    return names
+
+
+class FileSet:
+    """The files of one result (one input), written under temporary names and committed together.
+
+    Protocol (what a reader may rely on):
+
+    1. every file is first written to a temporary name ``.candidefit-tmp-PID-*`` in the target
+       folder (files of that name are never results);
+    2. the commit, under an exclusive ``flock`` of the folder and with SIGINT/SIGTERM held
+       back, removes the previous manifest, renames every file onto its name, renames the new
+       JSON manifest onto its name (**last**: the commit point), then removes the files the
+       previous manifest(s) listed that the new one does not (stale files);
+    3. the manifest lists its files (``outputs.files``: ``name``, ``bytes``, ``sha256``); a
+       file no manifest lists is not part of a result.
+
+    So at any moment a manifest's listed files exist and are complete, and an interrupted or
+    failed run leaves the previous set as it was (or, killed inside the few renames of a
+    commit, no manifest for that input). Two runs writing the same set into one folder commit
+    one after the other; the manifest then present lists exactly its own run's files.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The output folder (must exist).
+    manifest : str
+        File name of the JSON manifest (``NAME.json``).
+    owned : callable, optional
+        ``owned(name) -> bool``: which names listed by an earlier manifest this set may remove
+        as stale (a guard against a hand-edited manifest naming other files).
+    previous : sequence of str
+        Further manifests whose sets this commit replaces (removed with their listed files).
+
+    Use as a context manager: temporary files not committed are removed on leaving.
+    """
+
+    def __init__(self, folder: str | Path, manifest: str, owned: Callable[[str], bool] | None = None,
+                 previous: Iterable[str] = ()):
+        self.folder = Path(folder)
+        self.manifest = manifest
+        self.owned = owned or (lambda name: True)
+        self.previous = tuple(previous)
+        self._temps: dict[str, Path] = {}
+        self.committed = False
+
+    def __enter__(self) -> FileSet:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        self.discard()
+        return False
+
+    def temp(self, name: str) -> Path:
+        """A new temporary file in the folder that the commit will rename to ``name``."""
+        if name in self._temps or name == self.manifest or os.sep in name:
+            raise ValueError(f"file set already has {name!r} (or it is the manifest)")
+        try:
+            with signals_deferred():  # no signal between creating the file and recording it
+                self._temps[name] = temp_path(self.folder, Path(name).suffix)
+        except OSError as exc:
+            raise InputError(f"cannot write into output folder: {exc.strerror or exc}", self.folder) from None
+        return self._temps[name]
+
+    @property
+    def names(self) -> list[str]:
+        """File names of the set (the manifest excluded), in the order they were added."""
+        return list(self._temps)
+
+    def discard(self) -> None:
+        """Remove every temporary file not committed."""
+        for tmp in self._temps.values():
+            _unlink(tmp)
+        self._temps = {}
+
+    def listing(self) -> list[dict]:
+        """``name``, ``bytes``, ``sha256`` of every file written so far."""
+        out = []
+        for name, tmp in self._temps.items():
+            n, h = _sha256(tmp)
+            out.append({"name": name, "bytes": n, "sha256": h})
+        return out
+
+    def commit(self, document: dict) -> Path:
+        """Write ``document`` (which should list :meth:`listing` in ``outputs.files``) as the
+        manifest and commit the set (protocol above). Returns the manifest's path.
+
+        Raises
+        ------
+        InputError
+            A file cannot be written; the previous set then stays (a rename failing inside
+            the commit, which a full disk cannot cause, would leave no manifest).
+        """
+        target = self.folder / self.manifest
+        try:
+            text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+            with signals_deferred():
+                tmp_manifest = self._temps[self.manifest] = temp_path(self.folder, ".json")
+            tmp_manifest.write_text(text, encoding="utf-8")
+            for tmp in self._temps.values():
+                _publishable(tmp)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", target) from None
+        new = set(self._temps)
+        with signals_deferred(), _folder_lock(self.folder):
+            old_manifests = [self.manifest, *self.previous]
+            stale = [n for m in old_manifests for n in listed_files(self.folder / m)
+                     if n not in new and self.owned(n) and os.sep not in n]
+            try:
+                _unlink(target)  # from here until the rename below the input has no manifest
+                for name, tmp in self._temps.items():
+                    if name != self.manifest:
+                        os.replace(tmp, self.folder / name)
+                os.replace(tmp_manifest, target)  # the commit
+            except OSError as exc:
+                raise InputError(f"cannot write: {exc.strerror or exc}", target) from None
+            self._temps = {}
+            self.committed = True
+            for m in self.previous:
+                _unlink(self.folder / m)
+            for name in stale:
+                _unlink(self.folder / name)
+        return target

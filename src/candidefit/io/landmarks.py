@@ -1,0 +1,332 @@
+"""Landmark files: :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and :func:`write_pts`;
+every malformed file raises :class:`~candidefit.errors.InputError` naming the file and the
+line (the formats are in docs/landmarks.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.util.atomic import atomic_path
+from candidefit.util.text import (
+    _csv_rows,
+    _int_cell,
+    _is_number,
+    _lines,
+    _number,
+    _read_text,
+    _show,
+)
+
+__all__ = [
+    "read_landmarks",
+    "write_pts",
+    "format_pts",
+    "inter_ocular_distance",
+]
+
+def _read_pts(text: str, path: Path) -> np.ndarray:
+    lines = _lines(text)
+    last = max(ln for ln, s in lines if s)  # the file is not blank (checked by _read_text)
+    i, declared, decl_line = 0, None, None
+    # header: "version: 1", "n_points: 68" (any order, blank lines and '#'/'//' comments allowed)
+    while i < len(lines):
+        ln, s = lines[i]
+        if not s or s.startswith("#") or s.startswith("//"):
+            i += 1
+            continue
+        if s == "{":
+            break
+        key, sep, val = s.partition(":")
+        key = key.strip().lower()
+        if not sep and all(_is_number(t) for t in s.split()):
+            raise InputError(f"missing '{{' before the first point {_show(s)}", path, ln)
+        if not sep or key not in ("version", "n_points"):
+            raise InputError(f"expected 'version:', 'n_points:' or '{{' in the .pts header, found {_show(s)}", path, ln)
+        if key == "n_points":
+            try:
+                declared = int(val.strip())
+            except ValueError:
+                raise InputError(f"n_points {_show(val.strip())} is not an integer", path, ln) from None
+            if declared <= 0:
+                raise InputError(f"n_points must be positive, found {declared}", path, ln)
+            decl_line = ln
+        i += 1
+    if i == len(lines):
+        raise InputError("missing '{' opening the point list", path, last)
+    if declared is None:
+        raise InputError("missing 'n_points:' line before '{'", path, lines[i][0])
+    i += 1
+    rows, close = [], None
+    while i < len(lines):
+        ln, s = lines[i]
+        i += 1
+        if not s:
+            continue
+        if s == "}":
+            close = ln
+            break
+        parts = s.split()
+        if len(parts) != 2:
+            if "{" in s:
+                raise InputError("unexpected '{' inside the point list", path, ln)
+            raise InputError(f"expected 'x y' (2 numbers), found {len(parts)} fields: {_show(s)}", path, ln)
+        if len(rows) == declared:
+            raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'",
+                             path, ln)
+        rows.append((_number(parts[0], path, ln), _number(parts[1], path, ln)))
+    if close is None:
+        raise InputError("missing '}' closing the point list", path, last)
+    if len(rows) != declared:
+        raise InputError(f"n_points: {declared} (line {decl_line}) but {len(rows)} points listed", path, close)
+    for ln, s in lines[i:]:
+        if s and not s.startswith("#"):
+            raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
+    return np.array(rows, dtype=np.float64).reshape(-1, 2)
+
+
+def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    rows = list(_csv_rows(text, path))
+    if not rows:
+        raise InputError("empty landmark file (only comments)", path, 1)
+    xcol, ycol, icol, ncols = 0, 1, None, None
+    first_ln, first = rows[0]
+    first = [c.strip() for c in first]
+    if not all(_is_number(c) for c in first):  # a header line
+        names = [c.lower() for c in first]
+        if "x" in names and "y" in names:
+            xcol, ycol = names.index("x"), names.index("y")
+            icol = next((names.index(k) for k in ("index", "point", "i", "id") if k in names), None)
+        elif len(names) in (2, 3):
+            icol = 0 if len(names) == 3 else None
+            xcol, ycol = (1, 2) if icol == 0 else (0, 1)
+        else:
+            raise InputError(f"landmark CSV header must be 'x,y' or 'index,x,y', found {_show(','.join(first))}",
+                             path, first_ln)
+        ncols = len(names)
+        rows = rows[1:]
+        if not rows:
+            raise InputError("landmark CSV has a header but no points", path, first_ln)
+    pts, lns, idx = [], [], []
+    for ln, cells in rows:
+        cells = [c.strip() for c in cells]
+        if ncols is None:
+            if len(cells) not in (2, 3):
+                raise InputError(f"expected 'x,y' or 'index,x,y', found {len(cells)} columns", path, ln)
+            ncols = len(cells)
+            icol, xcol, ycol = (0, 1, 2) if ncols == 3 else (None, 0, 1)
+        if len(cells) != ncols:
+            raise InputError(f"expected {ncols} columns like the first line, found {len(cells)}", path, ln)
+        pts.append((_number(cells[xcol], path, ln), _number(cells[ycol], path, ln)))
+        lns.append(ln)
+        if icol is not None:
+            idx.append(_int_cell(cells[icol], "point index", path, ln))
+    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
+    if icol is not None:
+        where: dict[int, int] = {}
+        for k, (j, ln) in enumerate(zip(idx, lns)):
+            if not 0 <= j < len(idx):
+                raise InputError(f"point index {j} out of range 0..{len(idx) - 1} (indices are 0-based)", path, ln)
+            if j in where:
+                raise InputError(f"point index {j} listed twice (first on line {lns[where[j]]})", path, ln)
+            where[j] = k
+        order = np.array([where[j] for j in range(len(idx))])
+        out = out[order]
+        lns = [lns[k] for k in order]
+    return out, lns
+
+
+def _skip_ws(text: str, i: int) -> int:
+    while i < len(text) and text[i] in " \t\r\n":
+        i += 1
+    return i
+
+
+def _json_children(text: str, start: int, dec: json.JSONDecoder):
+    """Start offsets of the members (array) or {key: value offset} (object) at ``text[start]``."""
+    i = _skip_ws(text, start + 1)
+    opener = text[start]
+    items: list | dict = [] if opener == "[" else {}
+    closer = "]" if opener == "[" else "}"
+    while i < len(text) and text[i] != closer:
+        if opener == "{":
+            key, i = dec.raw_decode(text, i)
+            i = _skip_ws(text, _skip_ws(text, i) + 1)  # past ':'
+            items[key] = i
+        else:
+            items.append(i)
+        _, i = dec.raw_decode(text, i)
+        i = _skip_ws(text, i)
+        if i < len(text) and text[i] == ",":
+            i = _skip_ws(text, i + 1)
+    return items
+
+
+def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    try:
+        return _parse_json_points(text, path)
+    except RecursionError:  # e.g. '[' * 100000: deeper than Python's parser goes
+        raise InputError("JSON nested too deeply for a landmark file (a list of [x, y] pairs)", path) from None
+
+
+def _parse_json_points(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    dec = json.JSONDecoder()
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"invalid JSON: {exc.msg}", path, exc.lineno) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise InputError(f"invalid JSON: {str(exc).split(':')[0]}", path) from None
+    line_of = lambda off: text.count("\n", 0, off) + text.count("\r", 0, off) - text.count("\r\n", 0, off) + 1  # noqa: E731
+    start = _skip_ws(text, 0)
+    if isinstance(obj, dict):
+        key = next((k for k in ("landmarks", "points") if k in obj), None)
+        if key is None:
+            raise InputError("JSON object has no 'landmarks' or 'points' list", path, line_of(start))
+        start = _json_children(text, start, dec)[key]
+        obj = obj[key]
+    if not isinstance(obj, list):
+        raise InputError("landmarks must be a JSON list of [x, y] pairs", path, line_of(start))
+    if not obj:
+        raise InputError("empty landmark list", path, line_of(start))
+    offsets = _json_children(text, start, dec)
+    pts, lns = [], []
+    for k, (item, off) in enumerate(zip(obj, offsets)):
+        ln = line_of(off)
+        if isinstance(item, dict) and "x" in item and "y" in item:
+            item = [item["x"], item["y"]]
+        if not isinstance(item, list) or len(item) != 2:
+            raise InputError(f"landmark {k} must be [x, y], found {json.dumps(item)[:40]}", path, ln)
+        row = []
+        for c in item:
+            if isinstance(c, bool) or not isinstance(c, (int, float)):
+                raise InputError(f"landmark {k}: coordinate {json.dumps(c)[:20]} is not a number", path, ln)
+            try:
+                x = float(c)
+            except OverflowError:  # an integer beyond the float range
+                x = math.inf
+            if not math.isfinite(x):
+                raise InputError(f"landmark {k}: coordinate {str(c)[:20]} is not finite", path, ln)
+            row.append(x)
+        pts.append(row)
+        lns.append(ln)
+    return np.array(pts, dtype=np.float64).reshape(-1, 2), lns
+
+
+_READERS = (".pts", ".csv", ".json")
+
+
+def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
+    """Read 2D landmarks from a ``.pts``, ``.csv`` or ``.json`` file.
+
+    Formats
+    -------
+    ``.pts``
+        ``version: 1``, ``n_points: N``, ``{``, N lines ``x y``, ``}`` (iBUG / 300-W; any
+        white space, CRLF or LF line ends).
+    ``.csv``
+        One point per line, ``x,y`` or ``index,x,y`` (0-based index, any order), optional
+        header line (e.g. ``x,y`` or ``index,x,y``); ``#`` comment and blank lines skipped.
+    ``.json``
+        A list of ``[x, y]``, or an object with a ``"landmarks"`` or ``"points"`` list.
+
+    Parameters
+    ----------
+    path : str or Path
+    n_points : int, optional
+        If given, the file must hold exactly this many points.
+
+    Returns
+    -------
+    ndarray, shape (n, 2), float64
+        Pixel coordinates, in file (or index) order.
+
+    Raises
+    ------
+    InputError
+        Naming the file and line, for: unknown extension, unreadable/empty/binary file, missing
+        brace, n_points mismatch, wrong column count, non-number, NaN or infinity, invalid JSON,
+        or a point count different from ``n_points``.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in _READERS:
+        raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
+    text, _ = _read_text(path, "landmark")
+    if ext == ".pts":
+        pts = _read_pts(text, path)
+        if n_points is not None and pts.shape[0] != n_points:
+            ln = next((i for i, s in _lines(text) if s.lower().startswith("n_points")), None)
+            raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path, ln)
+        return pts
+    pts, lns = _read_csv(text, path) if ext == ".csv" else _read_json(text, path)
+    if n_points is not None and pts.shape[0] != n_points:
+        raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path,
+                         lns[n_points] if pts.shape[0] > n_points else max(lns))
+    return pts
+
+
+def format_pts(landmarks) -> str:
+    """The text of a ``.pts`` file for ``landmarks`` (n, 2); full float precision."""
+    lm = _check_points(landmarks)
+    body = "\n".join(f"{repr(float(x))} {repr(float(y))}" for x, y in lm)
+    return f"version: 1\nn_points: {lm.shape[0]}\n{{\n{body}\n}}\n"
+
+
+def write_pts(path, landmarks) -> Path:
+    """Write ``landmarks`` (n, 2) as an iBUG ``.pts`` file, atomically.
+
+    :func:`read_landmarks` of the written file gives back ``landmarks`` exactly.
+
+    Parameters
+    ----------
+    path : str or Path
+    landmarks : array_like, shape (n, 2)
+
+    Returns
+    -------
+    Path
+    """
+    text = format_pts(landmarks)
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write landmark file: {exc.strerror or exc}", path) from None
+    return path
+
+
+def _check_points(landmarks) -> np.ndarray:
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] == 0:
+        raise InputError(f"landmarks must have shape (n, 2), got {lm.shape}")
+    if not np.all(np.isfinite(lm)):
+        raise InputError("landmarks contain NaN or infinity")
+    return lm
+
+
+def inter_ocular_distance(landmarks68) -> np.ndarray | float:
+    """Inter-ocular distance: between the outer eye corners, iBUG points 36 and 45.
+
+    This is the normalisation of the 300-W error measure (mean point-to-point error divided by
+    the outer-corner distance).
+
+    Parameters
+    ----------
+    landmarks68 : array_like, shape (68, D) or (B, 68, D)
+
+    Returns
+    -------
+    float or ndarray, shape (B,)
+    """
+    lm = np.asarray(landmarks68, dtype=np.float64)
+    if lm.ndim < 2 or lm.shape[-2] != 68:
+        raise InputError(f"inter-ocular distance needs 68 iBUG landmarks, got an array of shape {lm.shape}")
+    d = np.linalg.norm(lm[..., 45, :] - lm[..., 36, :], axis=-1)
+    return float(d) if d.ndim == 0 else d

@@ -1,0 +1,219 @@
+"""Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files.
+
+Meshes are built with ``process=False``, so the vertex order of the model is kept and the
+vertices no triangle uses (9 of CANDIDE-3's 113) are kept too: vertex ``i`` of a written file is
+vertex ``i`` of the model. What each format keeps when read back with :func:`read_mesh`:
+
+========  ======================================================================================
+``.obj``  all vertices in order, faces, vertex colours; coordinates to 1e-10 (10 decimals). Plain
+          ``trimesh.load`` drops unreferenced vertices from an OBJ; :func:`read_mesh` passes
+          ``maintain_order=True``, which keeps them.
+``.ply``  all vertices in order, faces, vertex colours; coordinates as float32 (binary PLY).
+``.glb``  all vertices in order, faces, vertex colours; coordinates as float32 (glTF rule).
+``.off``  all vertices in order, faces; coordinates to 1e-10; no colours.
+``.stl``  triangle soup: three vertices per triangle, no sharing, unused vertices lost; float32.
+========  ======================================================================================
+
+``.gltf`` is refused: trimesh writes its buffers as separate files, which cannot be written
+atomically; use ``.glb``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.util.atomic import atomic_write_bytes
+from candidefit.util.files import check_regular_file
+
+__all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
+
+#: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
+MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
+
+_EXPORT_OPTIONS = {
+    "obj": {"include_normals": False, "include_texture": False, "digits": 10},
+    "ply": {"encoding": "binary"},
+}
+
+
+def _check_arrays(vertices, triangles, vertex_colors):
+    v = np.asarray(vertices)
+    if v.ndim != 2 or v.shape[1] != 3 or not np.issubdtype(v.dtype, np.number):
+        raise InputError(f"vertices must be an (N, 3) array of numbers, got shape {v.shape}")
+    v = v.astype(np.float64)
+    if not np.all(np.isfinite(v)):
+        raise InputError(f"vertices contain {np.count_nonzero(~np.isfinite(v))} NaN or infinite values")
+    t = np.asarray(triangles)
+    if t.size == 0:
+        t = t.reshape(0, 3)
+    if t.ndim != 2 or t.shape[1] != 3 or not np.issubdtype(t.dtype, np.number):
+        raise InputError(f"triangles must be a (T, 3) array of vertex indices, got shape {t.shape}")
+    if not np.issubdtype(t.dtype, np.integer):
+        if not np.all(np.isfinite(t)) or np.any(t != np.round(t)):
+            raise InputError("triangles must hold whole vertex indices")
+    t = t.astype(np.int64)
+    if t.size and (t.min() < 0 or t.max() >= len(v)):
+        raise InputError(f"triangles name vertex indices outside 0..{len(v) - 1} "
+                         f"(found {t.min()}..{t.max()})")
+    c = None
+    if vertex_colors is not None:
+        c = np.asarray(vertex_colors)
+        if c.ndim != 2 or c.shape[0] != len(v) or c.shape[1] not in (3, 4):
+            raise InputError(f"vertex_colors must be an (N, 3) or (N, 4) array with N = {len(v)}, "
+                             f"got shape {c.shape}")
+    return v, t, c
+
+
+def to_trimesh(vertices, triangles, vertex_colors=None):
+    """A :class:`trimesh.Trimesh` of the given vertices and triangles, vertex order kept.
+
+    Parameters
+    ----------
+    vertices : array_like, shape (N, 3)
+        Vertex positions, e.g. ``model.vertices`` or the output of :func:`candidefit.model.candide.deform`.
+    triangles : array_like of int, shape (T, 3)
+        Vertex indices of each triangle (``model.triangles``).
+    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
+        RGB(A) per vertex: ``uint8`` 0..255, or floats 0..1.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Built with ``process=False``: no vertex is merged, reordered or dropped, so vertices
+        used by no triangle are kept (``len(mesh.vertices) == N``).
+
+    Raises
+    ------
+    InputError
+        If the shapes are wrong, a vertex is not finite or a triangle names a missing vertex.
+    """
+    import trimesh
+
+    v, t, c = _check_arrays(vertices, triangles, vertex_colors)
+    return trimesh.Trimesh(vertices=v, faces=t, vertex_colors=c, process=False, validate=False)
+
+
+def mesh_file_type(path: str | Path, file_type: str | None = None) -> str:
+    """The mesh file type for ``path``: ``file_type`` if given, else the path's suffix.
+
+    Parameters
+    ----------
+    path : str or Path
+    file_type : str, optional
+        One of :data:`MESH_FILE_TYPES`, with or without a leading dot, any case.
+
+    Returns
+    -------
+    str
+        The lower-case type, e.g. ``"obj"``.
+
+    Raises
+    ------
+    InputError
+        If the type is not one of :data:`MESH_FILE_TYPES` (the error names ``path``).
+    """
+    ft = (file_type if file_type is not None else Path(path).suffix).lower().lstrip(".")
+    if ft not in MESH_FILE_TYPES:
+        shown = f"'.{ft}'" if ft else "no suffix"
+        hint = " (write .glb instead: a single file)" if ft == "gltf" else ""
+        raise InputError(f"unknown mesh file type {shown}{hint}; use one of "
+                         + ", ".join("." + t for t in MESH_FILE_TYPES), path)
+    return ft
+
+
+def mesh_bytes(vertices, triangles, file_type: str, vertex_colors=None, path: str | Path | None = None) -> bytes:
+    """The mesh encoded as a file of type ``file_type`` (OBJ, PLY, GLB, OFF or STL), in memory.
+
+    Parameters
+    ----------
+    vertices : array_like, shape (N, 3)
+    triangles : array_like of int, shape (T, 3)
+    file_type : str
+        One of :data:`MESH_FILE_TYPES` (with or without a dot, any case).
+    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
+    path : str or Path, optional
+        Named by the errors.
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    InputError
+        Unknown file type or bad arrays.
+    """
+    ft = mesh_file_type(path, file_type)
+    mesh = to_trimesh(vertices, triangles, vertex_colors)
+    data = mesh.export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
+    return data.encode("utf-8") if isinstance(data, str) else bytes(data)
+
+
+def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = None,
+                vertex_colors=None) -> Path:
+    """Write a mesh file (OBJ, PLY, GLB, OFF or STL), atomically.
+
+    Parameters
+    ----------
+    vertices : array_like, shape (N, 3)
+    triangles : array_like of int, shape (T, 3)
+    path : str or Path
+        Output file; parent directories are created. Written through a temporary file that is
+        renamed on success (:func:`candidefit.util.atomic.atomic_write_bytes`).
+    file_type : str, optional
+        Overrides the type taken from ``path``'s suffix.
+    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
+        Written by OBJ, PLY and GLB.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        Unknown file type (naming ``path``), bad arrays, or the file cannot be written.
+    """
+    path = Path(path)
+    data = mesh_bytes(vertices, triangles, mesh_file_type(path, file_type), vertex_colors, path)
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise InputError(f"cannot write mesh: {exc.strerror or exc}", path) from None
+    return path
+
+
+def read_mesh(path: str | Path):
+    """Read a mesh file written by :func:`export_mesh` (or any file trimesh reads), order kept.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Loaded with ``process=False`` (and ``maintain_order=True`` for OBJ), so the vertices
+        come back in file order, unreferenced ones included.
+
+    Raises
+    ------
+    InputError
+        If the file is missing or trimesh cannot read it as a triangle mesh.
+    """
+    import trimesh
+
+    path = check_regular_file(path, None, "mesh")
+    ft = path.suffix.lower().lstrip(".")
+    kwargs = {"maintain_order": True} if ft == "obj" else {}
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh", **kwargs)
+    except Exception as exc:  # trimesh raises many kinds on malformed files
+        raise InputError(f"cannot read mesh: {exc}", path) from None
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise InputError("not a triangle mesh", path)
+    return mesh

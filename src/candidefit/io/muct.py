@@ -1,0 +1,425 @@
+"""The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data.
+
+``../shared/muct/muct68.csv`` holds, per face, ``name``, ``tag`` and ``x00,y00 … x67,y67``:
+the first 68 MUCT points in pixels of a 480 × 640 image (origin top left), ``0,0`` where a
+point is unavailable (occluded or out of view). A name is ``iSSSLC-GX``: ``i`` (``ir`` for the
+horizontally mirrored, relabelled copy), subject ``SSS``, session/lighting letter ``L``
+(``q`` … ``z``), camera ``C`` (``a`` frontal, ``b``-``e`` other view points), gender ``G``
+(``m``/``f``), ``X`` = ``n`` no glasses, ``g`` glasses.
+
+:func:`read_muct` reads the file into :class:`MuctFace` objects (unavailable points as NaN, in
+the order of :func:`candidefit.fit.schemes.muct68`); a malformed row is skipped with one warning
+line naming the file and line, and counted (:attr:`MuctData.skipped`), never dropped silently.
+:data:`MUCT68_MIRROR`, :func:`mirror_landmarks` and :func:`mirror_face` give the mirror image
+of a face in the same point order (what the ``ir`` rows are; :func:`read_muct` warns about an
+``ir`` row that is not); :func:`select_faces` and
+:func:`paper_protocol_faces` pick the subsets of the evaluation (docs/evaluation.md, "MUCT").
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.fit.schemes import LandmarkScheme, muct68
+from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
+
+__all__ = [
+    "MUCT_IMAGE_SIZE",
+    "MUCT68_MIRROR",
+    "MUCT_CAMERAS",
+    "MUCT_SUBSETS",
+    "PAPER_PROTOCOL_FACES",
+    "MIRROR_TOLERANCE_PX",
+    "MuctName",
+    "MuctFace",
+    "MuctData",
+    "parse_muct_name",
+    "default_muct_path",
+    "read_muct",
+    "mirror_landmarks",
+    "mirror_face",
+    "select_faces",
+    "paper_protocol_faces",
+]
+
+#: (width, height) of every MUCT image, pixels.
+MUCT_IMAGE_SIZE: tuple[int, int] = (480, 640)
+#: The cameras: ``a`` frontal at eye level, ``b``-``e`` the other view points.
+MUCT_CAMERAS = ("a", "b", "c", "d", "e")
+#: The face subsets of ``candidefit evaluate --data muct --subset``.
+MUCT_SUBSETS = ("all", "frontal")
+#: Number of frontal faces in the paper's experiment.
+PAPER_PROTOCOL_FACES = 104
+
+#: Mirror partner of each of the 68 MUCT points: the point that point ``k`` becomes when the
+#: image is flipped left-right (outline 0-14 reversed, the brows 15-20 <-> 21-26, the eyes
+#: 27-31 <-> 32-36, nose 37-45 reversed and the nostrils 46 <-> 47, outer lip 48-54 and 55-59
+#: reversed, inner lip 60 <-> 62, 63 <-> 65; 7, 41, 51, 57, 61, 64, 66, 67 on the midline map to
+#: themselves). Checked against the file: each ``ir`` row is the mirror of its ``i`` row
+#: (tests/test_muct.py).
+MUCT68_MIRROR: tuple[int, ...] = (
+    tuple(range(14, -1, -1))
+    + tuple(range(21, 27)) + tuple(range(15, 21))
+    + tuple(range(32, 37)) + tuple(range(27, 32))
+    + tuple(range(45, 36, -1)) + (47, 46)
+    + tuple(range(54, 47, -1)) + tuple(range(59, 54, -1))
+    + (62, 61, 60, 65, 64, 63, 66, 67)
+)
+
+_NAME = re.compile(r"^(ir|i)(\d{3})([q-z])([a-e])-([mf])([ng])$")
+_N_POINTS = 68
+_COLUMNS = tuple(f"{c}{k:02d}" for k in range(_N_POINTS) for c in "xy")
+
+
+@dataclass(frozen=True)
+class MuctName:
+    """The parts of a MUCT face name ``iSSSLC-GX``."""
+
+    mirrored: bool
+    subject: int
+    session: str
+    camera: str
+    gender: str
+    glasses: bool
+
+    @property
+    def shot(self) -> tuple[int, str, bool]:
+        """(subject, session, mirrored): the faces of one moment, one per camera."""
+        return (self.subject, self.session, self.mirrored)
+
+    @property
+    def view(self) -> tuple[int, str, str]:
+        """(subject, session, camera): a face and its mirrored copy share it."""
+        return (self.subject, self.session, self.camera)
+
+
+def parse_muct_name(name: str) -> MuctName | None:
+    """The parts of ``name`` (e.g. ``'ir012sc-mg'``), or None if it does not follow ``iSSSLC-GX``."""
+    m = _NAME.match(name)
+    if m is None:
+        return None
+    return MuctName(m[1] == "ir", int(m[2]), m[3], m[4], m[5], m[6] == "g")
+
+
+@dataclass(frozen=True, eq=False)
+class MuctFace:
+    """One MUCT face: its name, where it was read, and its 68 points.
+
+    Attributes
+    ----------
+    name : str
+    info : MuctName
+    line : int
+        1-based line of the CSV file.
+    tag : int
+        MUCT's bit flags for the image.
+    landmarks : ndarray, shape (68, 2)
+        Pixels; NaN where the file has ``0,0`` (unavailable).
+    """
+
+    name: str
+    info: MuctName
+    line: int
+    tag: int
+    landmarks: np.ndarray
+
+    @property
+    def available(self) -> np.ndarray:
+        """Bool (68,): True where the point is given."""
+        return np.all(np.isfinite(self.landmarks), axis=1)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return MUCT_IMAGE_SIZE
+
+    def scheme(self, scheme: LandmarkScheme) -> LandmarkScheme:
+        """``scheme`` without the pairs of this face's unavailable points."""
+        return scheme.restricted(self.available)
+
+
+@dataclass(frozen=True)
+class SkippedRow:
+    """A row of the file that gives no face, and why."""
+
+    path: str
+    line: int
+    name: str | None
+    reason: str
+
+    def __str__(self) -> str:
+        who = f" ({self.name})" if self.name else ""
+        return f"{self.path}:{self.line}: skipping row{who}: {self.reason}"
+
+
+@dataclass(frozen=True, eq=False)
+class MuctData:
+    """The faces read from a MUCT file and the rows skipped."""
+
+    path: Path
+    faces: tuple[MuctFace, ...]
+    skipped: tuple[SkippedRow, ...] = field(default=())
+
+
+def default_muct_path() -> Path:
+    """``../shared/muct/muct68.csv`` beside the repository checkout."""
+    from candidefit.util.paths import shared_dir
+
+    return shared_dir() / "muct" / "muct68.csv"
+
+
+def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarray | None, str | None]:
+    """The (68, 2) points of a row (NaN at ``0,0``), or None and the reason."""
+    values = np.empty(2 * _N_POINTS)
+    for k, c in enumerate(_COLUMNS):
+        tok = cells[col[c]].strip()
+        try:
+            x = float(tok)
+        except ValueError:
+            return None, f"{c} {tok!r} is not a number"
+        if not math.isfinite(x):
+            return None, f"{c} {tok!r} is not finite"
+        values[k] = x
+    pts = values.reshape(_N_POINTS, 2)
+    pts[np.all(pts == 0.0, axis=1)] = np.nan
+    w, h = MUCT_IMAGE_SIZE
+    bad = np.flatnonzero(np.any((pts < -0.5) | (pts > np.array([w, h]) - 0.5), axis=1))
+    if bad.size:
+        k = int(bad[0])
+        return None, f"point {k} ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {w} x {h} image"
+    return pts, None
+
+
+def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
+              warn: Callable[[str], None] | None = None) -> MuctData:
+    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``).
+
+    Every row that cannot be a face is skipped with one warning line
+    ``FILE:LINE: skipping row (NAME): reason`` and listed in :attr:`MuctData.skipped`: a row
+    with a missing (or extra) column, a coordinate that is not a number, a point outside the
+    480 × 640 image, a name that does not follow ``iSSSLC-GX``, a name seen before, or fewer
+    than ``min_pairs`` available points among the scheme's pairs. An ``ir`` row that is not the
+    mirror of its ``i`` row (:data:`MIRROR_TOLERANCE_PX`) is kept, with one warning line.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        Default :func:`default_muct_path`.
+    scheme : LandmarkScheme, optional
+        Whose pairs count for ``min_pairs`` (default :func:`candidefit.fit.schemes.muct68`).
+    min_pairs : int
+        Fewest available paired points a face needs (6: the DLT camera's minimum).
+    warn : callable(str), optional
+        Receives each warning line (default :func:`warnings.warn`).
+
+    Returns
+    -------
+    MuctData
+
+    Raises
+    ------
+    InputError
+        Naming the file (and line): unreadable or empty file, a header without ``name`` or one
+        of the 136 coordinate columns, or no face at all.
+    """
+    path = Path(path) if path is not None else default_muct_path()
+    scheme = scheme if scheme is not None else muct68()
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    data = read_regular_file(path, LANDMARK_MAX_BYTES, "MUCT landmark")  # no FIFO, device, huge file
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError("not a UTF-8 text MUCT landmark file (binary?)", path,
+                         data.count(b"\n", 0, exc.start) + 1) from None
+    rows = csv.reader(io.StringIO(text))
+    try:
+        header = next(rows)
+    except (StopIteration, csv.Error):
+        raise InputError("empty MUCT landmark file", path, 1) from None
+    col = {c.strip().lower(): i for i, c in enumerate(header)}
+    missing = [c for c in ("name",) + _COLUMNS if c not in col]
+    if missing:
+        raise InputError(f"MUCT header lacks the column(s) {', '.join(missing[:4])}"
+                         f"{' …' if len(missing) > 4 else ''} (expected name,tag,x00,y00,…,x67,y67)", path, 1)
+    faces: list[MuctFace] = []
+    skipped: list[SkippedRow] = []
+    seen: dict[str, int] = {}
+    paired = np.asarray(scheme.point_indices)
+
+    def skip(line, name, reason):
+        s = SkippedRow(str(path), line, name, reason)
+        skipped.append(s)
+        warn(str(s))
+
+    line = 1
+    while True:
+        try:
+            cells = next(rows)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            line = rows.line_num
+            skip(line, None, f"malformed CSV: {exc}")
+            continue
+        line = rows.line_num
+        if not cells or all(not c.strip() for c in cells):
+            continue
+        name = cells[col["name"]].strip() if col["name"] < len(cells) else None
+        if len(cells) != len(header):
+            skip(line, name, f"{len(cells)} columns, the header has {len(header)}")
+            continue
+        info = parse_muct_name(name)
+        if info is None:
+            skip(line, name, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)")
+            continue
+        if name in seen:
+            skip(line, name, f"the name was already given on line {seen[name]}")
+            continue
+        pts, why = _row_landmarks(cells, col)
+        if pts is None:
+            skip(line, name, why)
+            continue
+        tag = 0
+        if "tag" in col:
+            tok = cells[col["tag"]].strip()
+            try:
+                tag = int(tok) if tok else 0
+            except ValueError:
+                skip(line, name, f"tag {tok!r} is not an integer")
+                continue
+        n_avail = int(np.all(np.isfinite(pts[paired]), axis=1).sum())
+        if n_avail < min_pairs:
+            skip(line, name, f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
+                             f"available, at least {min_pairs} are needed")
+            continue
+        seen[name] = line
+        pts.setflags(write=False)
+        faces.append(MuctFace(name, info, line, tag, pts))
+    if not faces:
+        raise InputError("no usable face in the MUCT landmark file", path)
+    _check_mirrors(faces, path, warn)
+    return MuctData(path, tuple(faces), tuple(skipped))
+
+
+#: Largest difference (pixels) between an ``ir`` row and the mirror of its ``i`` row before
+#: :func:`read_muct` warns (the shared file's rows agree to its 0.1 px rounding).
+MIRROR_TOLERANCE_PX = 1.0
+
+
+def _check_mirrors(faces: Sequence[MuctFace], path, warn) -> None:
+    """One warning line per ``ir`` face that is not the mirror of its ``i`` face (both kept:
+    the mirror consistency measure would then compare two different annotations)."""
+    by = {f.name: f for f in faces}
+    for g in faces:
+        if not g.info.mirrored:
+            continue
+        f = by.get("i" + g.name[2:])
+        if f is None:
+            continue
+        m = mirror_face(f).landmarks
+        same_gaps = np.array_equal(np.isnan(m), np.isnan(g.landmarks))
+        err = float(np.nanmax(np.abs(m - g.landmarks))) if same_gaps else float("inf")
+        if err > MIRROR_TOLERANCE_PX:
+            what = "different points unavailable" if not same_gaps else f"up to {err:.1f} px apart"
+            warn(f"{path}:{g.line}: {g.name} is not the mirror of {f.name} (line {f.line}): {what}")
+
+
+def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
+    """The points of the left-right mirrored image, in the same point order.
+
+    Point ``k`` of the result is the mirror ``x' = width − 1 − x`` of point
+    ``MUCT68_MIRROR[k]``: every index keeps its meaning (what the file's ``ir`` rows are).
+
+    Parameters
+    ----------
+    landmarks : array_like, shape (68, 2) or (B, 68, 2)
+        Pixels (NaN for unavailable points stays NaN).
+    width : int
+        Image width in pixels.
+
+    Returns
+    -------
+    ndarray, same shape
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape[-2:] != (_N_POINTS, 2):
+        raise InputError(f"mirror_landmarks needs 68 MUCT points, got an array of shape {lm.shape}")
+    out = lm[..., list(MUCT68_MIRROR), :].copy()
+    out[..., 0] = (width - 1) - out[..., 0]
+    return out
+
+
+def mirror_face(face: MuctFace) -> MuctFace:
+    """The face of the mirrored image: ``i…`` becomes ``ir…`` (and back), the points
+    :func:`mirror_landmarks`; what the file's ``ir`` row of ``face`` is."""
+    i = face.info
+    name = ("i" + face.name[2:]) if i.mirrored else ("ir" + face.name[1:])
+    lm = mirror_landmarks(face.landmarks)
+    lm.setflags(write=False)
+    return MuctFace(name, parse_muct_name(name), face.line, face.tag, lm)
+
+
+def _order_key(face: MuctFace):
+    i = face.info
+    return (i.subject, i.session, i.camera, i.mirrored)
+
+
+def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None = None) -> list[MuctFace]:
+    """The faces of a subset, ordered by subject, session, camera, then original before mirror.
+
+    Parameters
+    ----------
+    faces : iterable of MuctFace
+    subset : {'all', 'frontal'}
+        ``frontal``: camera ``a``, not mirrored (500 faces of the shared file).
+    n : int, optional
+        Keep the first ``n`` in that order (so a small run keeps each face's mirror and its
+        other cameras together).
+
+    Returns
+    -------
+    list of MuctFace
+    """
+    if subset not in MUCT_SUBSETS:
+        raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
+    out = [f for f in faces if subset == "all" or (f.info.camera == "a" and not f.info.mirrored)]
+    out.sort(key=_order_key)
+    return out if n is None else out[:n]
+
+
+def paper_protocol_faces(faces: Iterable[MuctFace], n: int = PAPER_PROTOCOL_FACES) -> list[MuctFace]:
+    """The paper's protocol: ``n`` frontal faces, one per subject.
+
+    The first ``n`` subjects by number that have a camera-``a``, not mirrored face with all 68
+    points available; of each, the face of its first session letter. (The paper does not say
+    which 104 frontal faces it used; this choice is deterministic, counts no person twice, and
+    uses only complete annotations, as the paper's 49 points are always given.)
+
+    Parameters
+    ----------
+    faces : iterable of MuctFace
+    n : int
+
+    Returns
+    -------
+    list of MuctFace
+        At most ``n``, ordered by subject.
+    """
+    first: dict[int, MuctFace] = {}
+    for f in faces:
+        i = f.info
+        if i.camera != "a" or i.mirrored or not f.available.all():
+            continue
+        cur = first.get(i.subject)
+        if cur is None or i.session < cur.info.session:
+            first[i.subject] = f
+    return [first[s] for s in sorted(first)[:n]]

@@ -1,0 +1,218 @@
+"""The CANDIDE-3 model object and its deformation ``v̂ = v̄ + S·s + A·a`` (Eq. 1).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+
+__all__ = [
+    "CandideModel",
+    "deform",
+]
+
+def _unit_id(name: str) -> str:
+    """Short identifier of a unit: ``AUV0``, ``FAP3``; the whole name for shape units."""
+    m = re.match(r"^(AUV)\s*(\d+)\b", name) or re.match(r"^(FAP)\s*(\d+)\b", name)
+    return f"{m.group(1)}{m.group(2)}" if m else name
+
+
+@dataclass(frozen=True, eq=False)
+class CandideModel:
+    """A CANDIDE-3 model.
+
+    Attributes
+    ----------
+    vertices : ndarray, shape (N, 3)
+        Neutral vertices ``v̄`` (model units, x to the face's left, y up, z toward the viewer).
+    triangles : ndarray of int, shape (T, 3)
+        Vertex indices of each triangle.
+    shape_units : ndarray, shape (3N, K_s)
+        Shape matrix ``S``, rows interleaved by vertex.
+    animation_units : ndarray, shape (3N, K_a)
+        Animation matrix ``A``, rows interleaved by vertex.
+    shape_unit_names, animation_unit_names : tuple of str
+        Unit names in file order (inner white space collapsed).
+    animation_unit_fap_units : tuple of (str or None)
+        The MPEG-4 FAP unit (e.g. ``MNS``) named in a unit's second comment line, if any.
+    animation_parameters, shape_parameters : ndarray
+        Default parameter values from the file's parameter sections (zeros where not listed).
+    global_motion : ndarray, shape (3, 3)
+        The file's global motion block (rotation, scale, translation rows).
+    texture : tuple of str
+        Raw lines of the texture section, kept for writing the file back.
+    path : Path or None
+        Where the model was read from.
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    shape_units: np.ndarray
+    animation_units: np.ndarray
+    shape_unit_names: tuple[str, ...]
+    animation_unit_names: tuple[str, ...]
+    animation_unit_fap_units: tuple[str | None, ...]
+    shape_unit_fap_units: tuple[str | None, ...] = ()
+    animation_parameters: np.ndarray | None = None
+    shape_parameters: np.ndarray | None = None
+    global_motion: np.ndarray = field(default_factory=lambda: np.array([[0.0] * 3, [1.0] * 3, [0.0] * 3]))
+    texture: tuple[str, ...] = ()
+    path: Path | None = None
+
+    def __post_init__(self):
+        for name in ("vertices", "shape_units", "animation_units", "global_motion"):
+            arr = np.array(getattr(self, name), dtype=np.float64)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        tri = np.array(self.triangles, dtype=np.int64).reshape(-1, 3)
+        tri.setflags(write=False)
+        object.__setattr__(self, "triangles", tri)
+        if not self.shape_unit_fap_units:
+            object.__setattr__(self, "shape_unit_fap_units", (None,) * len(self.shape_unit_names))
+        for name, k in (("animation_parameters", self.n_animation_units), ("shape_parameters", self.n_shape_units)):
+            val = getattr(self, name)
+            val = np.zeros(k) if val is None else np.array(val, dtype=np.float64)
+            val.setflags(write=False)
+            object.__setattr__(self, name, val)
+
+    # --- sizes and names -------------------------------------------------------------------
+    @property
+    def n_vertices(self) -> int:
+        return self.vertices.shape[0]
+
+    @property
+    def n_triangles(self) -> int:
+        return self.triangles.shape[0]
+
+    @property
+    def n_shape_units(self) -> int:
+        return self.shape_units.shape[1]
+
+    @property
+    def n_animation_units(self) -> int:
+        return self.animation_units.shape[1]
+
+    @property
+    def v_bar(self) -> np.ndarray:
+        """Neutral vertices ``v̄`` (N x 3); the paper's name for :attr:`vertices`."""
+        return self.vertices
+
+    @property
+    def S(self) -> np.ndarray:  # noqa: N802 - the paper's name
+        """Shape matrix ``S`` (3N x K_s)."""
+        return self.shape_units
+
+    @property
+    def A(self) -> np.ndarray:  # noqa: N802 - the paper's name
+        """Animation matrix ``A`` (3N x K_a)."""
+        return self.animation_units
+
+    @property
+    def used_vertices(self) -> np.ndarray:
+        """Sorted indices of the vertices that at least one triangle uses (104 of 113)."""
+        return np.unique(self.triangles)
+
+    @property
+    def animation_unit_ids(self) -> tuple[str, ...]:
+        """Short ids of the animation units (``AUV0`` … ``AUV10``, ``FAP3`` … ``FAP64``)."""
+        return tuple(_unit_id(n) for n in self.animation_unit_names)
+
+    @property
+    def shape_unit_ids(self) -> tuple[str, ...]:
+        return tuple(_unit_id(n) for n in self.shape_unit_names)
+
+    def animation_unit_index(self, name: str) -> int:
+        """Index of an animation unit given its name or short id (``AUV11``, ``FAP 3``)."""
+        return _lookup(name, self.animation_unit_names, self.animation_unit_ids, "animation unit", self.path)
+
+    def shape_unit_index(self, name: str) -> int:
+        """Index of a shape unit given its name (case and white space ignored)."""
+        return _lookup(name, self.shape_unit_names, self.shape_unit_ids, "shape unit", self.path)
+
+    # --- deformation -----------------------------------------------------------------------
+    def deform(self, s=None, a=None) -> np.ndarray:
+        """Deformed vertices ``v̂ = v̄ + S·s + A·a`` (Eq. 1); see :func:`deform`."""
+        return deform(self, s, a)
+
+    def summary(self) -> dict:
+        """Plain-data summary (the ``candidefit info --json`` object)."""
+        return {
+            "model_path": None if self.path is None else str(self.path),
+            "vertices": self.n_vertices,
+            "used_vertices": int(self.used_vertices.size),
+            "triangles": self.n_triangles,
+            "shape_units": self.n_shape_units,
+            "animation_units": self.n_animation_units,
+            "shape_unit_names": list(self.shape_unit_names),
+            "animation_unit_names": list(self.animation_unit_names),
+            "animation_unit_ids": list(self.animation_unit_ids),
+            "animation_unit_fap_units": list(self.animation_unit_fap_units),
+        }
+
+    def equals(self, other: CandideModel, atol: float = 0.0) -> bool:
+        """True if both models have the same geometry, units, names and parameters."""
+        if not isinstance(other, CandideModel):
+            return False
+        arrays = ("vertices", "triangles", "shape_units", "animation_units", "animation_parameters",
+                  "shape_parameters", "global_motion")
+        for name in arrays:
+            x, y = getattr(self, name), getattr(other, name)
+            if x.shape != y.shape or not np.allclose(x, y, rtol=0.0, atol=atol):
+                return False
+        return (self.shape_unit_names == other.shape_unit_names
+                and self.animation_unit_names == other.animation_unit_names
+                and self.animation_unit_fap_units == other.animation_unit_fap_units)
+
+    __eq__ = equals
+    __hash__ = object.__hash__
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[\s,]+", " ", name).strip().lower()
+
+
+def _lookup(name, names, ids, what, path=None) -> int:
+    key = _norm(name)
+    for seq in (ids, names):
+        for i, n in enumerate(seq):
+            if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
+                return i
+    raise InputError(f"unknown {what} {name!r} (the model has {len(names)} {what}s"
+                     + (f": {', '.join(ids[:6])}{', ...' if len(ids) > 6 else ''})" if ids else ")"), path)
+
+
+def deform(model: CandideModel, s=None, a=None) -> np.ndarray:
+    """Deformed vertices ``v̂ = v̄ + S·s + A·a`` (Eq. 1 of Grasshof et al.).
+
+    Parameters
+    ----------
+    model : CandideModel
+    s : array_like, shape (K_s,) or (B, K_s), optional
+        Shape parameters; zeros if omitted.
+    a : array_like, shape (K_a,) or (B, K_a), optional
+        Animation (action) parameters; zeros if omitted.
+
+    Returns
+    -------
+    ndarray, shape (N, 3), or (B, N, 3) if either parameter is a batch
+        The deformed vertices. A batch is computed with one matrix product, no Python loop.
+    """
+    n = model.n_vertices
+    parts = []
+    for x, M, k, what in ((s, model.shape_units, model.n_shape_units, "s"),
+                          (a, model.animation_units, model.n_animation_units, "a")):
+        if x is None:
+            continue
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape[-1] != k or x.ndim > 2:
+            raise ValueError(f"{what} must have shape ({k},) or (B, {k}), got {x.shape}")
+        parts.append(x @ M.T)  # (3N,) or (B, 3N)
+    if not parts:
+        return model.vertices.copy()
+    offset = parts[0] if len(parts) == 1 else parts[0] + parts[1]
+    return model.vertices + offset.reshape(offset.shape[:-1] + (n, 3))

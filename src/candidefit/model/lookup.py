@@ -1,0 +1,121 @@
+"""Where the model file is found and installed (environment, user folder, the shared folder).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from candidefit.errors import InputError
+from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.wfm.wfm import _read_bytes, parse_wfm, read_wfm
+
+__all__ = [
+    "find_model",
+    "load_model",
+    "install_model",
+    "user_model_path",
+    "MODEL_ENV_VAR",
+]
+
+MODEL_ENV_VAR = "CANDIDEFIT_MODEL"
+MODEL_FILENAME = "candide3.wfm"
+
+
+# ------------------------------------------------------------------------------------------
+# Where the model comes from
+# ------------------------------------------------------------------------------------------
+
+def user_model_path() -> Path:
+    """The per-user model location (``platformdirs.user_data_dir('candidefit')/candide3.wfm``)."""
+    import platformdirs
+
+    return Path(platformdirs.user_data_dir("candidefit", appauthor=False)) / MODEL_FILENAME
+
+
+def _repo_shared_path() -> Path:
+    from candidefit.util.paths import shared_dir
+
+    return shared_dir() / "candide3" / MODEL_FILENAME
+
+
+def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
+    """The places searched for the model, in order, as (how, path) pairs."""
+    places = []
+    if path is not None:
+        places.append(("explicit path", Path(path)))
+    env = os.environ.get(MODEL_ENV_VAR)
+    if env:
+        places.append((f"${MODEL_ENV_VAR}", Path(env)))
+    places.append(("per-user data directory", user_model_path()))
+    places.append(("../shared beside the repository", _repo_shared_path()))
+    return places
+
+
+def find_model(path: str | Path | None = None) -> Path:
+    """Locate the CANDIDE-3 model file.
+
+    Looks, in order, at: the explicit ``path``; the environment variable ``CANDIDEFIT_MODEL``;
+    the per-user data directory (:func:`user_model_path`); ``../shared/candide3/candide3.wfm``
+    relative to the repository root. An explicit path or environment variable that names a
+    missing file is an error (it is not silently skipped).
+
+    Raises
+    ------
+    InputError
+        If no model is found; the message lists every place looked at and how to provide one.
+    """
+    places = model_search_path(path)
+    for how, p in places:
+        if p.is_file():
+            return p
+        if how in ("explicit path", f"${MODEL_ENV_VAR}"):
+            if p.exists():  # a directory or special file: let read_wfm say what it is
+                return p
+            raise InputError(f"model file not found ({how})", p)
+    looked = "; ".join(f"{how}: {p}" for how, p in places)
+    raise InputError(
+        "no CANDIDE-3 model found. Looked at " + looked + ". Provide one with --model PATH, "
+        f"set {MODEL_ENV_VAR}=PATH, or run 'candidefit model install PATH'.",
+    )
+
+
+_CACHE: dict[tuple[str, int, int], CandideModel] = {}
+
+
+def load_model(path: str | Path | None = None) -> CandideModel:
+    """Find (:func:`find_model`) and read (:func:`read_wfm`) the model; cached per file version."""
+    p = find_model(path).resolve()
+    st = p.stat()
+    key = (str(p), st.st_mtime_ns, st.st_size)
+    if key not in _CACHE:
+        _CACHE[key] = read_wfm(p)
+    return _CACHE[key]
+
+
+def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
+    """Validate ``source`` as a CANDIDE-3 model and copy it to the per-user data directory.
+
+    Parameters
+    ----------
+    source : str or Path
+        The ``.wfm`` file; it is parsed first, and nothing is written if it is invalid.
+    dest : str or Path, optional
+        Where to copy it (default :func:`user_model_path`); written atomically.
+
+    Returns
+    -------
+    Path
+        Where the model was installed.
+    """
+    from candidefit.util.atomic import atomic_write_bytes
+
+    source = Path(source)
+    data = _read_bytes(source)
+    parse_wfm(data, source)  # validates; raises InputError naming the file and line
+    dest = Path(dest) if dest is not None else user_model_path()
+    try:
+        atomic_write_bytes(dest, data)
+    except OSError as exc:
+        raise InputError(f"cannot write model: {exc.strerror or exc}", dest) from None
+    return dest

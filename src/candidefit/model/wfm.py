@@ -1,0 +1,437 @@
+"""The CANDIDE-3 model: reading and writing ``.wfm`` files, and deformation.
+
+The model is ``v̂ = v̄ + S·s + A·a`` (Eq. 1 of Grasshof et al.), with ``v̄`` the neutral vertices
+(N x 3), ``S`` the shape units (3N x 14) and ``A`` the animation units (3N x 65). Rows of ``S``
+and ``A`` are interleaved by vertex: row ``3*i + d`` is coordinate ``d`` (x, y, z) of vertex ``i``.
+
+The ``.wfm`` reader is strict about structure and lenient about form: it accepts CRLF or LF line
+ends, UTF-8 or Latin-1 text, and extra comment or blank lines between items. A vertex listed more
+than once inside one unit has its displacements added up, as a program applying the entries one
+after another would do. Anything else that is wrong raises :class:`~candidefit.errors.InputError`
+naming the file and the line. The file must end with ``# END OF FILE`` so that a file cut
+short after a complete unit is still recognised as truncated.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.model.wfm.candide import CandideModel
+
+__all__ = [
+    "read_wfm",
+    "parse_wfm",
+    "write_wfm",
+    "format_wfm",
+]
+
+_SECTIONS = {
+    "VERTEX LIST": "vertices",
+    "FACE LIST": "faces",
+    "ANIMATION UNITS LIST": "animation_units",
+    "SHAPE UNITS LIST": "shape_units",
+    "ANIMATION PARAMETERS": "animation_parameters",
+    "SHAPE PARAMETERS": "shape_parameters",
+    "TEXTURE": "texture",
+    "GLOBAL MOTION": "global_motion",
+    "END OF FILE": "end",
+}
+_REQUIRED = ("vertices", "faces", "animation_units", "shape_units", "end")
+# MPEG-4 facial animation parameter units (FAPU), optionally with the trailing 0 of the standard
+_FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")
+# plain ASCII decimal numbers only: no '1_000', no non-ASCII digits, no hex
+_FLOAT_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
+_INT_RE = re.compile(r"[+-]?\d+", re.ASCII)
+_NONFINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
+
+
+# ------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------
+
+_CONTROL_RE = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
+
+
+def _decode(data: bytes | str, path) -> str:
+    """Text of a model file: UTF-8, else Latin-1; refuses empty and binary (NUL/control) data."""
+    if isinstance(data, bytes):
+        if b"\x00" in data:
+            raise InputError("binary file (NUL bytes), not a CANDIDE .wfm text file", path)
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
+    else:
+        text = data
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    if not text.strip():
+        raise InputError("empty model file", path)
+    bad = _CONTROL_RE.search(text)
+    if bad:
+        line = text.count("\n", 0, bad.start()) + 1
+        raise InputError("binary file (control characters), not a CANDIDE .wfm text file", path, line)
+    return text
+
+
+class _Lines:
+    """Cursor over (line number, text) of a file, distinguishing comments and data."""
+
+    def __init__(self, text: str, path):
+        self.lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+        if len(self.lines) > 1 and self.lines[-1] == "":
+            self.lines.pop()  # the final line end does not start another line
+        self.i = 0
+        self.path = path
+
+    def error(self, msg, lineno=None):
+        return InputError(msg, self.path, lineno if lineno is not None else min(self.i + 1, len(self.lines)))
+
+    def next_data(self, what: str):
+        """Next non-blank, non-comment line; collects the comment lines skipped on the way."""
+        comments = []
+        while self.i < len(self.lines):
+            raw = self.lines[self.i].strip()
+            self.i += 1
+            if not raw:
+                continue
+            if raw.startswith("#"):
+                header = _section_name(raw)
+                if header is not None:
+                    raise self.error(f"truncated section: expected {what}, found section header {raw!r}", self.i)
+                comments.append((self.i, raw[1:].strip()))
+                continue
+            return self.i, raw, comments
+        raise self.error(f"unexpected end of file: expected {what}", len(self.lines))
+
+
+def _section_name(raw: str) -> str | None:
+    body = raw.lstrip("#").strip().rstrip(":").strip().upper()
+    body = re.sub(r"\s+", " ", body)
+    return _SECTIONS.get(body)
+
+
+def _floats(lines: _Lines, lineno: int, raw: str, n: int, what: str) -> list[float]:
+    parts = raw.split()
+    if len(parts) != n:
+        raise lines.error(f"expected {n} numbers for {what}, found {len(parts)}: {raw!r}", lineno)
+    out = []
+    for p in parts:
+        if p.lower() in _NONFINITE:
+            raise lines.error(f"non-finite number in {what}: {p!r}", lineno)
+        if not _FLOAT_RE.fullmatch(p):
+            raise lines.error(f"not a number in {what}: {p!r}", lineno)
+        v = float(p)
+        if not math.isfinite(v):
+            raise lines.error(f"number out of range in {what}: {p!r}", lineno)
+        out.append(v)
+    return out
+
+
+def _int(lines: _Lines, lineno: int, tok: str, what: str) -> int:
+    if not _INT_RE.fullmatch(tok):
+        raise lines.error(f"expected an integer for {what}, found {tok!r}", lineno)
+    try:
+        return int(tok)
+    except ValueError:  # more digits than Python converts
+        raise lines.error(f"integer too large for {what}: {tok[:20]!r}...", lineno) from None
+
+
+def _count(lines: _Lines, what: str) -> tuple[int, list]:
+    lineno, raw, comments = lines.next_data(f"the number of {what}")
+    parts = raw.split()
+    if len(parts) != 1:
+        raise lines.error(f"expected the number of {what}, found {raw!r}", lineno)
+    n = _int(lines, lineno, parts[0], f"the number of {what}")
+    if n < 0:
+        raise lines.error(f"negative number of {what}: {n}", lineno)
+    return n, comments
+
+
+def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
+    """Name and FAP unit of a unit from the comment lines before its vertex count.
+
+    The name is the last non-empty comment before the count, or before a trailing FAP-unit
+    line (``# MNS``); earlier comments (separators, notes between units) are ignored.
+    """
+    texts = [c for _, c in comments if c]
+    fap = None
+    if len(texts) >= 2 and _FAP_UNIT_RE.match(texts[-1]):
+        fap = texts.pop()
+    name = texts[-1] if texts else ""
+    return re.sub(r"\s+", " ", name).strip(), fap
+
+
+def _read_units(lines: _Lines, n_vertices: int, what: str):
+    n_units, _ = _count(lines, what)
+    names, fap_units, columns = [], [], []
+    for u in range(n_units):
+        lineno, raw, comments = lines.next_data(f"{what} {u + 1} of {n_units}")
+        if not any(c for _, c in comments):
+            raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line "
+                              f"(the previous unit's vertex count too small?): {raw!r}", lineno)
+        name, fap = _unit_name(comments)
+        parts = raw.split()
+        if len(parts) != 1:
+            raise lines.error(f"expected the number of vertices of unit {name!r}, found {raw!r}", lineno)
+        k = _int(lines, lineno, parts[0], f"the number of vertices of unit {name!r}")
+        if k < 0:
+            raise lines.error(f"negative vertex count in unit {name!r}", lineno)
+        col = np.zeros(3 * n_vertices)
+        for e in range(k):
+            ln, r, _c = lines.next_data(f"vertex displacement {e + 1} of {k} of unit {name!r}")
+            parts = r.split()
+            if len(parts) != 4:
+                raise lines.error(f"expected 'vertex dx dy dz' (entry {e + 1} of {k} of unit {name!r}; "
+                                  f"its vertex count too large?), found {r!r}", ln)
+            v = _int(lines, ln, parts[0], f"the vertex index in unit {name!r}")
+            if not 0 <= v < n_vertices:
+                raise lines.error(f"vertex index {v} out of range 0..{n_vertices - 1} in unit {name!r}", ln)
+            d = _floats(lines, ln, " ".join(parts[1:]), 3, f"unit {name!r}")
+            with np.errstate(over="ignore"):
+                col[3 * v: 3 * v + 3] += d
+            if not np.all(np.isfinite(col[3 * v: 3 * v + 3])):
+                raise lines.error(f"displacements of vertex {v} in unit {name!r} add up to infinity", ln)
+        names.append(name)
+        fap_units.append(fap)
+        columns.append(col)
+    M = np.stack(columns, axis=1) if columns else np.zeros((3 * n_vertices, 0))
+    return M, tuple(names), tuple(fap_units)
+
+
+def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
+    n, _ = _count(lines, what)
+    values = np.zeros(n_units)
+    for _ in range(n):
+        ln, r, _c = lines.next_data(f"an entry of {what}")
+        parts = r.split()
+        if len(parts) != 2:
+            raise lines.error(f"expected 'unit value' in {what}, found {r!r}", ln)
+        u = _int(lines, ln, parts[0], f"the unit index in {what}")
+        if not 0 <= u < n_units:
+            raise lines.error(f"unit index {u} out of range 0..{n_units - 1} in {what}", ln)
+        values[u] = _floats(lines, ln, parts[1], 1, what)[0]
+    return values
+
+
+def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel:
+    """Parse the text of a CANDIDE ``.wfm`` file.
+
+    Parameters
+    ----------
+    text : str or bytes
+        File contents; bytes are decoded as UTF-8, falling back to Latin-1.
+    path : str or Path, optional
+        Used in error messages and stored in the model.
+
+    Returns
+    -------
+    CandideModel
+
+    Raises
+    ------
+    InputError
+        If the file is empty, binary, truncated, or has a malformed or inconsistent item.
+    """
+    where = "<string>" if path is None else path
+    text = _decode(text, where)
+    lines = _Lines(text, where)
+    found: dict[str, object] = {}
+    fap_units = ()
+    shape_fap = ()
+    n_v = None
+    while lines.i < len(lines.lines):
+        raw = lines.lines[lines.i].strip()
+        lines.i += 1
+        if not raw:
+            continue
+        if not raw.startswith("#"):
+            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
+        sec = _section_name(raw)
+        if sec is None:
+            continue
+        if sec in found:
+            raise lines.error(f"section {raw!r} appears twice", lines.i)
+        if sec != "end" and sec != "vertices" and n_v is None:
+            raise lines.error(f"section {raw!r} before the vertex list", lines.i)
+        if sec == "vertices":
+            n, _ = _count(lines, "vertices")
+            rows = []
+            for j in range(n):
+                ln, r, _c = lines.next_data(f"vertex {j + 1} of {n}")
+                rows.append(_floats(lines, ln, r, 3, f"vertex {j}"))
+            found[sec] = np.array(rows, dtype=np.float64).reshape(-1, 3)
+            n_v = n
+        elif sec == "faces":
+            n, _ = _count(lines, "triangles")
+            rows = []
+            for j in range(n):
+                ln, r, _c = lines.next_data(f"triangle {j + 1} of {n}")
+                parts = r.split()
+                if len(parts) != 3:
+                    raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
+                idx = [_int(lines, ln, p, f"a vertex index of triangle {j}") for p in parts]
+                for v in idx:
+                    if not 0 <= v < n_v:
+                        raise lines.error(f"triangle {j} names vertex {v}, which does not exist (0..{n_v - 1})", ln)
+                rows.append(idx)
+            found[sec] = np.array(rows, dtype=np.int64).reshape(-1, 3)
+        elif sec == "animation_units":
+            found[sec], names, fap_units = _read_units(lines, n_v, "animation units")
+            found["animation_unit_names"] = names
+        elif sec == "shape_units":
+            found[sec], names, shape_fap = _read_units(lines, n_v, "shape units")
+            found["shape_unit_names"] = names
+        elif sec in ("animation_parameters", "shape_parameters"):
+            units = "animation_units" if sec == "animation_parameters" else "shape_units"
+            if units not in found:
+                raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
+            found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
+        elif sec == "texture":
+            n, _ = _count(lines, "texture items")
+            tex = []
+            for j in range(n):
+                _ln, r, _c = lines.next_data(f"texture item {j + 1} of {n}")
+                tex.append(r)
+            found[sec] = tuple(tex)
+        elif sec == "global_motion":
+            rows = []
+            for name in ("rotation", "scale", "translation"):
+                ln, r, _c = lines.next_data(f"the global motion {name}")
+                rows.append(_floats(lines, ln, r, 3, f"global motion {name}"))
+            found[sec] = np.array(rows)
+        elif sec == "end":
+            found[sec] = True
+            break
+    missing = [s for s in _REQUIRED if s not in found]
+    if missing:
+        names = {v: k for k, v in _SECTIONS.items()}
+        raise lines.error("truncated or incomplete file: missing section(s) "
+                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
+                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
+    # anything but comments after END OF FILE is an error too
+    while lines.i < len(lines.lines):
+        raw = lines.lines[lines.i].strip()
+        lines.i += 1
+        if raw and not raw.startswith("#"):
+            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
+    kwargs = {}
+    if "global_motion" in found:
+        kwargs["global_motion"] = found["global_motion"]
+    return CandideModel(
+        vertices=found["vertices"],
+        triangles=found["faces"],
+        shape_units=found["shape_units"],
+        animation_units=found["animation_units"],
+        shape_unit_names=found["shape_unit_names"],
+        animation_unit_names=found["animation_unit_names"],
+        animation_unit_fap_units=fap_units,
+        shape_unit_fap_units=shape_fap,
+        animation_parameters=found.get("animation_parameters"),
+        shape_parameters=found.get("shape_parameters"),
+        texture=found.get("texture", ()),
+        path=None if path is None else Path(path),
+        **kwargs,
+    )
+
+
+def read_wfm(path: str | Path) -> CandideModel:
+    """Read a CANDIDE ``.wfm`` model file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    CandideModel
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or is malformed (the message names the file and line).
+    """
+    path = Path(path)
+    return parse_wfm(_read_bytes(path), path)
+
+
+def _read_bytes(path: Path) -> bytes:
+    """Contents of ``path``: a regular file of at most
+    :data:`~candidefit.util.files.MODEL_MAX_BYTES` (16 MiB); a missing, unreadable or special file
+    (directory, FIFO, device) is an InputError, raised without blocking."""
+    from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
+
+    return read_regular_file(path, MODEL_MAX_BYTES, "model")
+
+
+# ------------------------------------------------------------------------------------------
+# Writing
+# ------------------------------------------------------------------------------------------
+
+def _fmt(x: float) -> str:
+    return repr(float(x)) if abs(x) >= 1e-6 or x == 0.0 else f"{x:.17g}"
+
+
+def _format_units(M: np.ndarray, names, faps, header: str) -> list[str]:
+    out = [f"# {header}:", str(M.shape[1]), ""]
+    n = M.shape[0] // 3
+    D = M.reshape(n, 3, -1)
+    for k, name in enumerate(names):
+        out.append(f"# {name}")
+        if faps and faps[k]:
+            out.append(f"# {faps[k]}")
+        rows = np.flatnonzero(np.any(D[:, :, k] != 0, axis=1))
+        out.append(str(rows.size))
+        out += [f"{v} " + " ".join(_fmt(x) for x in D[v, :, k]) for v in rows]
+        out.append("")
+    return out
+
+
+def format_wfm(model: CandideModel) -> str:
+    """The text of a ``.wfm`` file for ``model`` (LF line ends, full float precision).
+
+    Raises
+    ------
+    ValueError
+        If a unit name or texture item could not be read back as written (empty name, line break).
+    """
+    for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
+        if "\n" in text or "\r" in text:
+            raise ValueError(f"unit name or texture item with a line break: {text!r}")
+    for name in (*model.shape_unit_names, *model.animation_unit_names):
+        if not name.strip():
+            raise ValueError("a unit with an empty name cannot be written (the reader needs a name line)")
+    out = ["# CANDIDE-3 model written by candidefit", "", "# VERTEX LIST:", str(model.n_vertices)]
+    out += [" ".join(_fmt(x) for x in v) for v in model.vertices]
+    out += ["", "# FACE LIST:", str(model.n_triangles)]
+    out += [" ".join(str(int(i)) for i in t) for t in model.triangles]
+    out.append("")
+    out += _format_units(model.animation_units, model.animation_unit_names,
+                         model.animation_unit_fap_units, "ANIMATION UNITS LIST")
+    out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units,
+                         "SHAPE UNITS LIST")
+    for header, vals in (("ANIMATION PARAMETERS", model.animation_parameters),
+                         ("SHAPE PARAMETERS", model.shape_parameters)):
+        nz = np.flatnonzero(vals)
+        out += [f"# {header}:", str(nz.size)] + [f"{i} {_fmt(vals[i])}" for i in nz] + [""]
+    out += ["# TEXTURE:", str(len(model.texture))] + list(model.texture) + [""]
+    out += ["# GLOBAL MOTION:"] + [" ".join(_fmt(x) for x in row) for row in model.global_motion]
+    out += ["", "# END OF FILE", ""]
+    return "\n".join(out)
+
+
+def write_wfm(model: CandideModel, path: str | Path) -> Path:
+    """Write ``model`` as a ``.wfm`` file, atomically (temporary file, then rename).
+
+    Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`).
+    """
+    from candidefit.util.atomic import atomic_write_text
+
+    path = Path(path)
+    atomic_write_text(path, format_wfm(model))
+    return path

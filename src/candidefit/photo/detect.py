@@ -1,0 +1,434 @@
+"""Face and 68-point landmark detection in photos (dlib backend).
+
+A detector takes an ``HxWx3`` ``uint8`` BGR image (as :func:`cv2.imread` returns it) and
+returns a list of :class:`Detection`, each with a face box, 68 landmarks in the iBUG 300-W
+scheme (``'ibug68'``, 0-based pixel coordinates, x right, y down) and a confidence.
+
+The only backend is :class:`DlibDetector`: dlib's frontal HOG face detector (or, with
+``cnn=True``, its MMOD CNN detector) followed by dlib's 68-point shape predictor. The model
+files come from the ``face-recognition-models`` package; nothing is downloaded at run time.
+Install the optional dependencies with ``pip install 'candidefit[detect]'``.
+
+Default upsampling (``upsample=None``, "auto") for the HOG detector: the image is scanned at
+upsampling 0 and 1 and the detections are merged (non-maximum suppression). The two scans
+sample the scale pyramid at different scales, so their union finds faces (>= ~40 px) that a
+single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found at upsampling
+0 and 2 but not at 1. Only if nothing is found and the image is small (longer side <=
+:data:`AUTO_SMALL_IMAGE_SIDE`) is a third scan at upsampling 2 run (faces down to ~20 px).
+
+Which detections are fitted is decided by :func:`select_faces`: the detector's score against
+:data:`MIN_SCORE_DEFAULT`, then size among the detections of comparable score
+(:data:`SCORE_MARGIN`); the measurements behind both are in docs/tracking.md.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from candidefit.errors import InputError
+
+__all__ = [
+    "Detection",
+    "LandmarkDetector",
+    "DlibDetector",
+    "largest_detection",
+    "select_faces",
+    "MIN_SCORE_DEFAULT",
+    "SCORE_MARGIN",
+    "select_by_overlap",
+    "box_iou",
+    "landmarks_box",
+    "INSTALL_HINT",
+    "AUTO_SMALL_IMAGE_SIDE",
+]
+
+INSTALL_HINT = "pip install 'candidefit[detect]'"
+
+#: In "auto" upsampling, images whose longer side is at most this many pixels get an
+#: extra scan at a higher upsampling when the normal scans find no face.
+AUTO_SMALL_IMAGE_SIDE = 1280
+
+#: Boxes from different scans overlapping more than this (intersection over union) are
+#: taken to be the same face; the higher-scoring one is kept.
+NMS_IOU = 0.3
+
+#: Detections scoring below this are not faces (``--min-score``). Measured with the HOG
+#: detector at the default upsampling (levels 0 and 1 merged): the real faces of
+#: ``../shared/images`` score 0.072 (Einstein, tilted), 0.934, 1.63, 1.63 and 2.42; non-faces
+#: detected in other photos scored 0.02 (a car seat) and 0.12 (a round emblem). No threshold
+#: separates the emblem from Einstein; 0.05 drops the car seat and keeps every real face
+#: (docs/estimator.md, "Which face").
+MIN_SCORE_DEFAULT = 0.05
+
+#: The default pick is the largest detection scoring within this of the best score. Two real
+#: faces of one photo differed by 0.86 (einstein.jpg); a non-face beside a face scored 1.41
+#: (the emblem) and 1.93 (a blurred, enlarged, low-contrast copy of a face) lower.
+SCORE_MARGIN = 1.0
+
+_PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"
+_CNN_FILE = "mmod_human_face_detector.dat"
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """One detected face.
+
+    Parameters
+    ----------
+    box : tuple of 4 float
+        ``(x0, y0, x1, y1)`` face box in pixels (x0 < x1, y0 < y1).
+    landmarks : ndarray, shape (68, 2)
+        Landmark positions ``(x, y)`` in pixels, in the order of ``scheme``.
+    scheme : str
+        Landmark scheme name; ``'ibug68'`` (iBUG 300-W 68 points, 0-based indices 36 and 45
+        are the outer eye corners).
+    confidence : float
+        Detector score. For dlib's HOG detector this is the SVM margin (not a probability:
+        > 0 means detected at the default threshold, larger is more certain); for the CNN
+        detector the MMOD score.
+    """
+
+    box: tuple[float, float, float, float]
+    landmarks: np.ndarray = field(repr=False)
+    scheme: str = "ibug68"
+    confidence: float = 0.0
+
+    def __post_init__(self):
+        box = tuple(float(v) for v in np.asarray(self.box, dtype=float).reshape(-1))
+        if len(box) != 4 or not np.all(np.isfinite(box)) or box[2] < box[0] or box[3] < box[1]:
+            raise InputError(f"a detection box must be finite (x0, y0, x1, y1) with x0<=x1, y0<=y1, got {self.box!r}")
+        lm = np.array(self.landmarks, dtype=float)  # a private copy
+        if lm.ndim != 2 or lm.shape[1] != 2:
+            raise InputError(f"detection landmarks must have shape (N, 2), got {lm.shape}")
+        if self.scheme == "ibug68" and lm.shape[0] != 68:
+            raise InputError(f"'ibug68' landmarks must have 68 points, got {lm.shape[0]}")
+        lm.setflags(write=False)
+        object.__setattr__(self, "box", box)
+        object.__setattr__(self, "landmarks", lm)
+        object.__setattr__(self, "confidence", float(self.confidence))
+
+    @property
+    def area(self) -> float:
+        """Box area in square pixels."""
+        return (self.box[2] - self.box[0]) * (self.box[3] - self.box[1])
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable form: ``box`` list, ``landmarks`` list of [x, y], ``scheme``, ``confidence``."""
+        return {
+            "box": [float(v) for v in self.box],
+            "landmarks": self.landmarks.tolist(),
+            "scheme": self.scheme,
+            "confidence": self.confidence,
+        }
+
+
+@runtime_checkable
+class LandmarkDetector(Protocol):
+    """Anything that finds faces and their landmarks in an image."""
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Detect faces in an ``HxWx3`` ``uint8`` BGR image; return them largest first."""
+        ...
+
+
+# --------------------------------------------------------------------------- box helpers
+
+
+def landmarks_box(landmarks: np.ndarray) -> np.ndarray:
+    """Axis-aligned bounding box ``(x0, y0, x1, y1)`` of the finite points of ``landmarks`` (N, 2)."""
+    pts = np.asarray(landmarks, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"landmarks must have shape (N, 2), got {pts.shape}")
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        raise InputError("landmarks have no finite point")
+    return np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+
+
+def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """Intersection over union of every box in ``boxes_a`` (N, 4) with every box in ``boxes_b`` (M, 4).
+
+    Returns
+    -------
+    ndarray, shape (N, M)
+        IoU in [0, 1]; 0 where a union is empty.
+    """
+    a = np.asarray(boxes_a, dtype=float).reshape(-1, 4)[:, None, :]
+    b = np.asarray(boxes_b, dtype=float).reshape(-1, 4)[None, :, :]
+    iw = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    ih = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    inter = iw * ih
+    area_a = (a[..., 2] - a[..., 0]) * (a[..., 3] - a[..., 1])
+    area_b = (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1])
+    union = area_a + area_b - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def largest_detection(detections: Sequence[Detection]) -> Detection | None:
+    """The detection with the largest box area, or None if there is none."""
+    if not detections:
+        return None
+    return max(detections, key=lambda d: d.area)
+
+
+def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
+                 all_faces: bool = False, score_margin: float = SCORE_MARGIN) -> list[Detection]:
+    """The faces to fit, by the detector's evidence (score) and size.
+
+    Detections scoring below ``min_score`` are dropped. Of the rest, the default pick is the
+    largest box among those scoring at least ``best score − score_margin``: size decides
+    between faces of similar evidence, the score overrules size when a larger box has much
+    weaker evidence (a face-like emblem beside a face).
+
+    Parameters
+    ----------
+    detections : sequence of Detection
+    min_score : float
+        Lowest detector score accepted (:data:`MIN_SCORE_DEFAULT`).
+    all_faces : bool
+        Return every detection at or above ``min_score`` (the pick first, then largest first);
+        default only the pick.
+    score_margin : float
+        :data:`SCORE_MARGIN`.
+
+    Returns
+    -------
+    list of Detection
+        Empty if no detection reaches ``min_score``.
+    """
+    if not math.isfinite(min_score):
+        raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
+    kept = sorted((d for d in detections if d.confidence >= min_score), key=lambda d: -d.area)
+    if not kept:
+        return []
+    best = max(d.confidence for d in kept)
+    pick = next(d for d in kept if d.confidence >= best - score_margin)  # the largest such
+    return [pick] + [d for d in kept if d is not pick] if all_faces else [pick]
+
+
+def select_by_overlap(
+    detections: Sequence[Detection], reference_landmarks: np.ndarray, min_iou: float = 0.0
+) -> Detection | None:
+    """The detection whose box best overlaps the bounding box of ``reference_landmarks``.
+
+    Parameters
+    ----------
+    detections : sequence of Detection
+    reference_landmarks : ndarray, shape (N, 2)
+        Points (e.g. an annotation) whose bounding box marks the wanted face; NaN rows are ignored.
+    min_iou : float
+        The best intersection over union must exceed this, else None is returned.
+
+    Returns
+    -------
+    Detection or None
+    """
+    if not detections:
+        return None
+    ref = landmarks_box(reference_landmarks)
+    iou = box_iou(np.array([d.box for d in detections]), ref)[:, 0]
+    best = int(np.argmax(iou))
+    return detections[best] if iou[best] > min_iou else None
+
+
+def _nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Indices of the boxes kept by greedy non-maximum suppression, highest score first."""
+    order = np.argsort(-scores, kind="stable")
+    iou = box_iou(boxes, boxes)
+    keep: list[int] = []
+    suppressed = np.zeros(len(boxes), dtype=bool)
+    for i in order:  # a handful of faces: the loop is over detections, not points
+        if suppressed[i]:
+            continue
+        keep.append(int(i))
+        suppressed |= iou[i] > iou_threshold
+    return np.array(keep, dtype=int)
+
+
+# --------------------------------------------------------------------------- dlib backend
+
+
+def _model_file(name: str) -> Path:
+    """Path of a model file shipped by the ``face-recognition-models`` package.
+
+    The package's own ``*_location()`` helpers import ``pkg_resources``, which recent
+    setuptools (>= 81) no longer ships, so the file is located from the package's folder.
+    """
+    try:
+        spec = importlib.util.find_spec("face_recognition_models")
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError(f"landmark detection needs the package face-recognition-models: {INSTALL_HINT}")
+    for folder in spec.submodule_search_locations:
+        path = Path(folder) / "models" / name
+        if path.is_file():
+            return path
+    raise InputError(f"model file {name} is missing from face-recognition-models; reinstall it: {INSTALL_HINT}")
+
+
+def _import_dlib():
+    try:
+        import dlib  # noqa: PLC0415
+    except ImportError as exc:
+        raise InputError(f"landmark detection needs dlib ({exc}): {INSTALL_HINT}") from None
+    return dlib
+
+
+def _import_cv2():
+    try:
+        import cv2  # noqa: PLC0415
+    except ImportError as exc:
+        raise InputError(f"landmark detection needs OpenCV ({exc}): {INSTALL_HINT}") from None
+    return cv2
+
+
+@lru_cache(maxsize=4)
+def _load_model(kind: str, path: str):
+    """A dlib model object read from ``path`` once per process (the 68-point one takes ~0.7 s)."""
+    return getattr(_import_dlib(), kind)(path)
+
+
+def _to_rgb(image: np.ndarray) -> np.ndarray:
+    """Contiguous RGB (or grey) uint8 copy of a BGR/grey image, validating its layout."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise InputError(f"an image must be uint8, got {img.dtype}")
+    if img.ndim == 2:
+        return np.ascontiguousarray(img)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise InputError(f"an image must be HxW (grey), HxWx3 (BGR) or HxWx4 (BGRA), got shape {img.shape}")
+    if min(img.shape[:2]) < 1:
+        raise InputError(f"an image must not be empty, got shape {img.shape}")
+    cv2 = _import_cv2()
+    code = cv2.COLOR_BGR2RGB if img.shape[2] == 3 else cv2.COLOR_BGRA2RGB
+    return np.ascontiguousarray(cv2.cvtColor(img, code))
+
+
+class DlibDetector:
+    """Faces by dlib's HOG (or CNN) detector, 68 iBUG landmarks by dlib's shape predictor.
+
+    Parameters
+    ----------
+    upsample : int, sequence of int or None
+        How many times dlib doubles the image before scanning (each doubling finds faces half
+        as small and costs ~4x the time). An int runs one scan at that level; a sequence runs
+        one scan per level and merges the results. None ("auto", the default): HOG scans at
+        levels 0 and 1 merged, plus 2 if nothing was found and the image's longer side is at
+        most :data:`AUTO_SMALL_IMAGE_SIDE` px; CNN scans at 0, plus 1 if nothing was found and
+        the longer side is at most 640 px.
+    cnn : bool
+        Use dlib's MMOD CNN face detector instead of HOG: finds more rotated/profile faces but
+        is ~20x slower on a CPU (about 7 s for a 1-megapixel image at upsampling 0).
+    adjust_threshold : float
+        Added to the HOG detector's threshold (negative finds more faces and more false ones).
+        With ``cnn=True`` only detections scoring above it are kept.
+
+    Notes
+    -----
+    Loading the models takes about a second; build one detector and reuse it.
+    """
+
+    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0):
+        if upsample is not None:
+            levels = (upsample,) if np.isscalar(upsample) else tuple(upsample)
+            if not levels or any(not float(u).is_integer() or not 0 <= int(u) <= 4 for u in levels):
+                raise InputError(f"upsample must be an integer from 0 to 4 (or a list of them), got {upsample!r}",
+                                 param="upsample")
+            upsample = tuple(int(u) for u in levels)
+        if not np.isfinite(adjust_threshold):
+            raise InputError(f"adjust_threshold must be finite, got {adjust_threshold!r}")
+        self.upsample = upsample
+        self.cnn = bool(cnn)
+        self.adjust_threshold = float(adjust_threshold)
+        self._dlib = _import_dlib()
+        self._predictor_path = _model_file(_PREDICTOR_FILE)
+        self._cnn_path = _model_file(_CNN_FILE) if self.cnn else None
+
+    def __repr__(self) -> str:
+        return f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, adjust_threshold={self.adjust_threshold})"
+
+    @cached_property
+    def _predictor(self):
+        return _load_model("shape_predictor", str(self._predictor_path))
+
+    @cached_property
+    def _face_detector(self):
+        if self.cnn:
+            return _load_model("cnn_face_detection_model_v1", str(self._cnn_path))
+        return self._dlib.get_frontal_face_detector()
+
+    def _scan(self, rgb: np.ndarray, level: int) -> tuple[np.ndarray, np.ndarray]:
+        """Face boxes (K, 4) as (left, top, right, bottom) and scores (K,) of one scan."""
+        if self.cnn:
+            found = self._face_detector(rgb, level)
+            rects = [d.rect for d in found]
+            scores = np.array([d.confidence for d in found], dtype=float)
+            keep = scores > self.adjust_threshold
+        else:
+            rects, scores, _ = self._face_detector.run(rgb, level, self.adjust_threshold)
+            scores = np.asarray(scores, dtype=float)
+            keep = np.ones(len(rects), dtype=bool)
+        boxes = np.array([[r.left(), r.top(), r.right(), r.bottom()] for r in rects], dtype=float).reshape(-1, 4)
+        return boxes[keep], scores[keep]
+
+    def _levels(self, shape: tuple[int, ...]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Upsampling levels always scanned, and the fallback levels scanned only if nothing was found."""
+        if self.upsample is not None:
+            return self.upsample, ()
+        small = max(shape[:2]) <= (640 if self.cnn else AUTO_SMALL_IMAGE_SIDE)
+        base = (0,) if self.cnn else (0, 1)
+        fallback = ((1,) if self.cnn else (2,)) if small else ()
+        return base, fallback
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Detect faces and their 68 landmarks.
+
+        Parameters
+        ----------
+        image : ndarray
+            ``HxWx3`` ``uint8`` BGR image as read by OpenCV (grey ``HxW`` and BGRA accepted).
+
+        Returns
+        -------
+        list of Detection
+            Largest box first; empty if no face was found.
+        """
+        t0 = time.perf_counter()
+        rgb = _to_rgb(image)
+        base, fallback = self._levels(rgb.shape)
+        scans = [self._scan(rgb, lv) for lv in base]
+        if fallback and not any(len(s) for _, s in scans):
+            scans += [self._scan(rgb, lv) for lv in fallback]
+        boxes = np.concatenate([b for b, _ in scans])
+        scores = np.concatenate([s for _, s in scans])
+        t1 = time.perf_counter()
+        self._set_timing(t1 - t0, 0.0)
+        if len(boxes) == 0:
+            return []
+        if len(scans) > 1:
+            keep = _nms(boxes, scores, NMS_IOU)
+            boxes, scores = boxes[keep], scores[keep]
+        rect = self._dlib.rectangle
+        dets = []
+        for box, score in zip(boxes, scores):  # loop over faces (a few), not points
+            shape = self._predictor(rgb, rect(*(int(v) for v in box)))
+            pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
+            dets.append(Detection(box=tuple(box), landmarks=pts, scheme="ibug68", confidence=float(score)))
+        dets.sort(key=lambda d: -d.area)
+        self._set_timing(t1 - t0, time.perf_counter() - t1)
+        return dets
+
+    def _set_timing(self, detection: float, landmarks: float) -> None:
+        """``last_timing``: seconds of the last :meth:`detect` spent finding faces and placing
+        their landmarks (read by the pipeline for the per-stage timing)."""
+        self.last_timing = {"detection": detection, "landmarks": landmarks}

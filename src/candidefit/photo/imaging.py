@@ -1,0 +1,640 @@
+"""Image and video input/output and fit overlays (OpenCV).
+
+Images are ``HxWx3`` ``uint8`` arrays in OpenCV's BGR channel order. Every problem with a
+file the user named is raised as :class:`candidefit.errors.InputError` naming that file, and
+every file is written atomically (a temporary file beside the target renamed on success).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.util.atomic import atomic_path, atomic_write_bytes
+from candidefit.util.files import (
+    DEFAULT_MAX_PIXELS,
+    check_regular_file,
+    read_regular_file,
+)
+from candidefit.util.paths import opencv_path
+
+__all__ = [
+    "read_image",
+    "write_image",
+    "encode_image",
+    "image_header_size",
+    "c_stderr_silenced",
+    "DEFAULT_MAX_PIXELS",
+    "count_video_frames",
+    "VideoFrames",
+    "draw_overlay",
+    "mesh_edges",
+    "line_thickness",
+    "iter_video_frames",
+    "VideoOverlayWriter",
+    "DEFAULT_FOURCC",
+]
+
+#: Video codec (fourcc) used for each file suffix when none is given; both work with the
+#: FFmpeg backend of opencv-python-headless (``avc1``/H.264 is not available there).
+DEFAULT_FOURCC = {".mp4": "mp4v", ".m4v": "mp4v", ".mov": "mp4v", ".avi": "MJPG", ".mkv": "MJPG"}
+
+# Colours (BGR) of the overlay.
+MESH_COLOR = (255, 200, 0)  # light blue wireframe
+LANDMARK_COLOR = (0, 255, 0)  # green dots: detected/annotated landmarks
+PROJECTED_COLOR = (0, 0, 255)  # red crosses: fitted (projected) landmark positions
+RESIDUAL_COLOR = (0, 255, 255)  # yellow: landmark -> fitted position
+
+_SHIFT = 4  # fixed-point fraction bits for sub-pixel anti-aliased drawing
+_MAX_COORD = 2**31 / 2**_SHIFT / 4  # keep fixed-point coordinates far from int32 overflow
+
+
+def _cv2():
+    # FFmpeg's own messages ("moov atom not found", ...) would add lines of noise to our one
+    # clear error line per bad video; users can still raise the level through the variable
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    try:
+        import cv2  # noqa: PLC0415
+    except ImportError as exc:
+        raise InputError(f"image input/output needs OpenCV ({exc}): pip install 'candidefit[image]'") from None
+    return cv2
+
+
+# --------------------------------------------------------------------------- still images
+
+_JPEG_MARKER = re.compile(rb"\xff[^\x00\xd0-\xd7]")  # a marker inside entropy-coded data
+
+
+def _jpeg_is_complete(data: bytes) -> bool:
+    """True if the JPEG byte stream ``data`` reaches its end-of-image marker.
+
+    OpenCV decodes a truncated JPEG without error (it only prints "Premature end of JPEG
+    file" and fills the missing rows with grey), so the marker structure is walked here:
+    segments are skipped by their lengths (which also skips EXIF thumbnails) and after each
+    start-of-scan the entropy-coded data is skipped to the next marker.
+    """
+    i, n = 2, len(data)
+    while i + 1 < n:
+        if data[i] != 0xFF:
+            return False
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0xD9:  # end of image
+            return True
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:  # markers without a length
+            i += 2
+            continue
+        if i + 3 >= n:
+            return False
+        i += 2 + int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker == 0xDA:  # start of scan: entropy-coded data up to the next marker
+            m = _JPEG_MARKER.search(data, i)
+            if m is None:
+                return False
+            i = m.start()
+    return False
+
+
+#: Bytes per allowed pixel that an image file may hold (16-bit RGBA uncompressed is 8).
+_BYTES_PER_PIXEL = 8
+_MIN_MAX_BYTES = 64 * 2**20
+
+
+@contextmanager
+def c_stderr_silenced() -> Iterator[None]:
+    """Send what C libraries print on file descriptor 2 (``libpng error: ...``, OpenCV's and
+    FFmpeg's messages) to ``/dev/null`` while inside, so that a bad input shows only our one
+    error line. Python's own ``sys.stderr`` is flushed first."""
+    import sys
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable fd 2
+        yield
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 2)
+        finally:
+            os.close(devnull)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def image_header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` of an encoded image from its header alone (Pillow), before decoding.
+
+    Returns None when Pillow is missing or does not know the format (OpenCV may still
+    decode it). An image too large even for Pillow's bomb check counts as ``(inf, 1)``.
+    """
+    try:
+        from PIL import Image
+    except ImportError:
+        return None
+    import io
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: we judge the size ourselves
+            with Image.open(io.BytesIO(data)) as im:
+                return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError:
+        return (math.inf, 1)
+    except Exception:  # noqa: BLE001 - unknown or corrupt header: OpenCV decides
+        return None
+
+
+def _check_pixels(size: tuple, max_pixels: int | None, path) -> None:
+    w, h = size
+    if max_pixels and w * h > max_pixels:
+        dims = f"{w} x {h} = {w * h / 1e6:.1f} MP" if math.isfinite(w) else "more than 178 MP"
+        raise InputError(f"image is {dims}, above --max-pixels {max_pixels} (downscale it, or raise "
+                         f"--max-pixels; 0 = no limit)", path=path)
+
+
+def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Read a photo as an ``HxWx3`` ``uint8`` BGR array.
+
+    The bytes are read by Python (FIFOs and devices refused, the size bounded) and decoded
+    with ``cv2.imdecode``, so any file name works, and the C libraries' messages are
+    silenced (:func:`c_stderr_silenced`).
+
+    Parameters
+    ----------
+    path : str or Path
+        Any format OpenCV reads (JPEG, PNG, TIFF, BMP, WebP, ...).
+    max_pixels : int or None
+        Refuse images of more pixels, from the header before decoding where Pillow reads the
+        header (else after decoding); 0 or None: no limit. Also bounds the file size to 8
+        bytes per pixel (at least 64 MB).
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+
+    Raises
+    ------
+    InputError
+        The file is missing, is a folder, FIFO or device, is too large, is not an image
+        OpenCV can decode, or is a truncated JPEG.
+    """
+    cv2 = _cv2()
+    max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
+    data = read_regular_file(path, max_bytes, "image")
+    if not data:
+        raise InputError("image file is empty", path=path)
+    header = image_header_size(data)
+    if header is not None:
+        _check_pixels(header, max_pixels, path)
+    if data[:3] == b"\xff\xd8\xff" and not _jpeg_is_complete(data):
+        raise InputError("JPEG file is truncated or corrupt (no end-of-image marker)", path=path)
+    with c_stderr_silenced():
+        try:
+            image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:  # e.g. above OpenCV's own pixel limit
+            image = None
+    if image is None or image.size == 0:
+        raise InputError("not an image file OpenCV can read (unknown format or corrupt data)", path=path)
+    _check_pixels((image.shape[1], image.shape[0]), max_pixels, path)
+    return image
+
+
+def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        raise InputError(f"{what} must be uint8, got {img.dtype}")
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (1, 3, 4))) or min(img.shape[:2]) < 1:
+        raise InputError(f"{what} must be HxW, HxWx3 or HxWx4 and non-empty, got shape {img.shape}")
+    return img
+
+
+def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
+    """``image`` encoded in the format of the file suffix ``suffix`` (``'.png'``, ``'.jpg'``, ...).
+
+    Raises
+    ------
+    InputError
+        Unknown suffix (naming ``path``), or OpenCV cannot encode the image.
+    """
+    cv2 = _cv2()
+    image = _check_image(image)
+    if not suffix or not suffix.isascii():
+        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
+    try:
+        ok, buf = cv2.imencode(suffix, image)
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise InputError(f"cannot write images of type {suffix!r}; use .png or .jpg", path=path)
+    return buf.tobytes()
+
+
+def write_image(path: str | Path, image: np.ndarray) -> Path:
+    """Write ``image`` (``uint8`` BGR, BGRA or grey) atomically; the suffix picks the format.
+
+    Encoded in memory (``cv2.imencode``) and written by Python, so any file name works.
+
+    Parameters
+    ----------
+    path : str or Path
+        Target file (``.png``, ``.jpg``, ...); missing parent folders are created.
+    image : ndarray
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        Unknown image suffix, or the folder cannot be created or written into.
+    """
+    path = Path(path)
+    data = encode_image(image, path.suffix, path)
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=path.parent) from None
+    return path
+
+
+# --------------------------------------------------------------------------- overlays
+
+
+def mesh_edges(triangles: np.ndarray) -> np.ndarray:
+    """Unique undirected edges of a triangle mesh.
+
+    Parameters
+    ----------
+    triangles : ndarray, shape (F, 3), int
+        Vertex indices of each triangle.
+
+    Returns
+    -------
+    ndarray, shape (E, 2), int
+        Each edge once as ``(i, j)`` with ``i < j``, sorted lexicographically.
+    """
+    tri = np.asarray(triangles)
+    if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
+        raise InputError(f"triangles must be an (F, 3) integer array, got shape {tri.shape} {tri.dtype}")
+    pairs = tri[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
+    pairs = np.sort(pairs, axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # degenerate triangles give no self-loops
+    return np.unique(pairs, axis=0).astype(np.int64)
+
+
+def line_thickness(shape: tuple[int, ...]) -> int:
+    """Overlay line width in pixels for an image of ``shape``: 1 px per 800 px of diagonal (at least 1)."""
+    return max(1, int(round(math.hypot(shape[0], shape[1]) / 800.0)))
+
+
+def _points(a, name: str, allow_nan: bool) -> np.ndarray:
+    pts = np.asarray(a, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"{name} must have shape (N, 2), got {pts.shape}")
+    if not allow_nan and not np.all(np.isfinite(pts)):
+        raise InputError(f"{name} contain non-finite values")
+    return pts
+
+
+def _fixed(pts: np.ndarray) -> np.ndarray:
+    """Pixel coordinates -> int32 fixed point with :data:`_SHIFT` fraction bits (clipped)."""
+    return np.round(np.clip(pts, -_MAX_COORD, _MAX_COORD) * (1 << _SHIFT)).astype(np.int32)
+
+
+def _draw_segments(cv2, img, starts, ends, color, thickness):
+    """Draw all segments ``starts[k] -> ends[k]`` (K, 2) in one anti-aliased OpenCV call."""
+    if len(starts) == 0:
+        return
+    segs = _fixed(np.stack([starts, ends], axis=1))  # (K, 2, 2)
+    cv2.polylines(img, list(segs), False, color, int(thickness), cv2.LINE_AA, _SHIFT)
+
+
+def draw_overlay(
+    image: np.ndarray,
+    mesh_points: np.ndarray,
+    edges: np.ndarray,
+    landmarks: np.ndarray | None = None,
+    projected_landmarks: np.ndarray | None = None,
+    *,
+    thickness: int | None = None,
+    mesh_color: tuple[int, int, int] = MESH_COLOR,
+    landmark_color: tuple[int, int, int] = LANDMARK_COLOR,
+    projected_color: tuple[int, int, int] = PROJECTED_COLOR,
+    residual_color: tuple[int, int, int] = RESIDUAL_COLOR,
+) -> np.ndarray:
+    """Draw a fitted wireframe and landmarks on a copy of ``image``.
+
+    Parameters
+    ----------
+    image : ndarray, (H, W, 3) uint8 BGR (grey is converted to BGR)
+    mesh_points : ndarray, shape (N, 2)
+        Projected mesh vertices in pixels (x right, y down).
+    edges : ndarray, shape (E, 2), int
+        Vertex index pairs to join (see :func:`mesh_edges`); drawn in ``mesh_color``.
+    landmarks : ndarray, shape (M, 2), optional
+        Detected/annotated landmarks, drawn as dots in ``landmark_color``. NaN rows (missing
+        landmarks) are skipped.
+    projected_landmarks : ndarray, shape (M, 2), optional
+        Fitted positions of the same landmarks, drawn as crosses in ``projected_color``; when
+        both are given each landmark is joined to its fitted position in ``residual_color``.
+    thickness : int, optional
+        Line width in pixels; default :func:`line_thickness` of the image (scales with its size).
+
+    Returns
+    -------
+    ndarray
+        A new BGR image of the same height and width; ``image`` is not modified.
+    """
+    cv2 = _cv2()
+    img = _check_image(image)
+    out = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 or img.shape[2] == 1 else img[..., :3].copy()
+    out = np.ascontiguousarray(out)
+    t = line_thickness(out.shape) if thickness is None else int(thickness)
+    if t < 1:
+        raise InputError(f"overlay thickness must be at least 1, got {thickness}")
+
+    mesh = _points(mesh_points, "mesh points", allow_nan=False)
+    e = np.asarray(edges)
+    if e.size == 0:
+        e = e.reshape(0, 2)
+    if e.ndim != 2 or e.shape[1] != 2 or not np.issubdtype(e.dtype, np.integer):
+        raise InputError(f"edges must be an (E, 2) integer array, got shape {e.shape} {e.dtype}")
+    if e.size and (e.min() < 0 or e.max() >= len(mesh)):
+        raise InputError(f"edges refer to vertex {int(e.max()) if e.max() >= len(mesh) else int(e.min())}, but there are {len(mesh)} mesh points")
+    _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], mesh_color, t)
+
+    lm = None if landmarks is None else _points(landmarks, "landmarks", allow_nan=True)
+    pj = None if projected_landmarks is None else _points(projected_landmarks, "projected landmarks", allow_nan=True)
+    if lm is not None and pj is not None:
+        if len(lm) != len(pj):
+            raise InputError(f"{len(lm)} landmarks but {len(pj)} projected landmarks")
+        both = np.all(np.isfinite(lm), axis=1) & np.all(np.isfinite(pj), axis=1)
+        _draw_segments(cv2, out, lm[both], pj[both], residual_color, max(1, t // 2))
+    if pj is not None:
+        p = pj[np.all(np.isfinite(pj), axis=1)]
+        r = 2.0 * t + 1.0  # half-size of a cross
+        dx, dy = np.array([r, 0.0]), np.array([0.0, r])
+        ends_a, ends_b = np.concatenate([p - dx, p - dy]), np.concatenate([p + dx, p + dy])
+        _draw_segments(cv2, out, ends_a, ends_b, projected_color, t)
+    if lm is not None:
+        p = lm[np.all(np.isfinite(lm), axis=1)]
+        # OpenCV draws thick lines with round caps: a zero-length segment is a filled disc.
+        _draw_segments(cv2, out, p, p, landmark_color, 2 * t + 1)
+    return out
+
+
+# --------------------------------------------------------------------------- video
+
+
+class VideoFrames:
+    """The frames of an opened video file, in order: iterate for ``(index, time_s, frame)``.
+
+    Attributes
+    ----------
+    path : Path
+    fps : float
+        The container's frame rate (25 when it declares none).
+    frame_count : int or None
+        The frame count the container declares (an estimate; None if it declares none).
+    """
+
+    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack):
+        self.path = path
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
+        declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        self.frame_count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
+        self._stack = stack
+        self._gen = _frames(cv2, cap, path, first, stack)
+
+    def __iter__(self) -> VideoFrames:
+        return self
+
+    def __next__(self) -> tuple[int, float, np.ndarray]:
+        return next(self._gen)
+
+    def close(self) -> None:
+        """Release the video (also done when the frames run out)."""
+        self._gen.close()
+        self._stack.close()  # if iteration never started
+
+
+def iter_video_frames(path: str | Path) -> VideoFrames:
+    """Frames of a video file, in order.
+
+    The file is opened and its first frame decoded before this returns, so a missing, corrupt
+    or empty video raises here rather than on the first iteration. Anything but a regular
+    file (a FIFO, ``/dev/zero``) is refused before it is opened; a file name that is not
+    UTF-8 is passed to OpenCV through an ASCII link (:func:`candidefit.util.paths.opencv_path`).
+
+    Parameters
+    ----------
+    path : str or Path
+        Any video OpenCV's FFmpeg backend reads (mp4, avi, mov, mkv, ...).
+
+    Returns
+    -------
+    VideoFrames
+        An iterator of ``(index, time_s, frame)``: 0-based frame index, presentation time in
+        seconds, and the frame as ``HxWx3`` ``uint8`` BGR; also ``fps`` and ``frame_count``.
+        A warning is issued if decoding stops before the frame count the container declares
+        (a truncated file).
+
+    Raises
+    ------
+    InputError
+        Missing file, a folder or other non-regular file, a file OpenCV cannot open as a
+        video, or one with no decodable frame.
+    """
+    cv2 = _cv2()
+    path = Path(path)
+    check_regular_file(path, None, "video")
+    stack = ExitStack()
+    try:
+        name = stack.enter_context(opencv_path(path))
+        with c_stderr_silenced():
+            cap = cv2.VideoCapture(name)
+            stack.callback(cap.release)
+            if not cap.isOpened():
+                raise InputError("not a video file OpenCV can open (unknown format or corrupt data)", path=path)
+            ok, first = cap.read()
+        if not ok or first is None or first.size == 0:
+            raise InputError("video has no decodable frame (empty or corrupt)", path=path)
+        return VideoFrames(cv2, cap, path, first, stack)
+    except BaseException:
+        stack.close()
+        raise
+
+
+def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack) -> Iterator[tuple[int, float, np.ndarray]]:
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+    index, frame = 0, first
+    with stack:  # releases the capture and removes an ASCII link
+        while True:
+            t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0  # of the frame just read
+            if index > 0 and not t > 0:  # backends without timestamps
+                t = index / fps if fps > 0 else float("nan")
+            yield index, t, frame
+            ok, frame = cap.read()  # not silenced: a progress bar may be drawing on fd 2 meanwhile
+            if not ok or frame is None:
+                break
+            index += 1
+    if declared > 0 and index + 1 < declared - 1:  # container counts are estimates: allow 1 off
+        warnings.warn(f"{path}: decoded {index + 1} frames, the file declares {int(declared)} (truncated?)", stacklevel=2)
+
+
+def count_video_frames(path: str | Path) -> int:
+    """Frames that can be read back from a video file (every frame is grabbed, not trusted
+    from the container's count); 0 for a file OpenCV cannot open."""
+    cv2 = _cv2()
+    n = 0
+    with opencv_path(path) as name, c_stderr_silenced():
+        cap = cv2.VideoCapture(name)
+        try:
+            if not cap.isOpened():
+                return 0
+            while cap.grab():
+                n += 1
+        finally:
+            cap.release()
+    return n
+
+
+class VideoOverlayWriter:
+    """Write frames to a video file, verified and (by default) atomically.
+
+    Use as a context manager::
+
+        with VideoOverlayWriter("out.mp4", fps=25) as w:
+            for frame in frames:
+                w.write(frame)
+
+    Parameters
+    ----------
+    path : str or Path
+        Target video; the suffix picks the container (``.mp4``, ``.avi``, ...).
+    fps : float
+        Frame rate.
+    fourcc : str, optional
+        Four-character codec code; default from :data:`DEFAULT_FOURCC` (``mp4v`` for .mp4,
+        ``MJPG`` for .avi).
+    atomic : bool
+        Write a temporary file beside ``path`` and rename it onto ``path`` once verified
+        (default). False: write ``path`` itself, for a caller that owns the temporary name
+        (a :class:`candidefit.io.fileset.FileSet`).
+
+    Notes
+    -----
+    The frame size is taken from the first frame; every later frame must have the same size.
+    OpenCV's writer reports no write error (a full disk gives a short file silently), so on
+    a clean close the file is read back and its frames counted (:func:`count_video_frames`):
+    fewer than written raises :class:`InputError` and nothing replaces ``path``. If the
+    block raises, or no frame was written, no file is left at ``path``.
+    """
+
+    def __init__(self, path: str | Path, fps: float, fourcc: str | None = None, atomic: bool = True):
+        self.path = Path(path)
+        suffix = self.path.suffix.lower()
+        if fourcc is None:
+            if suffix not in DEFAULT_FOURCC:
+                raise InputError(f"unknown video type {self.path.suffix or '(no suffix)'!r}; use .mp4 or .avi", path=self.path)
+            fourcc = DEFAULT_FOURCC[suffix]
+        if not isinstance(fourcc, str) or len(fourcc) != 4:
+            raise InputError(f"a fourcc must be 4 characters, got {fourcc!r}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise InputError(f"video frame rate must be positive, got {fps!r}")
+        self.fps = float(fps)
+        self.fourcc = fourcc
+        self.atomic = bool(atomic)
+        self.frame_size: tuple[int, int] | None = None  # (width, height)
+        self.frames_written = 0
+        self._stack: ExitStack | None = None
+        self._tmp: Path | None = None
+        self._writer = None
+
+    def __enter__(self) -> VideoOverlayWriter:
+        self._open_tmp()
+        return self
+
+    def _open_tmp(self):
+        if self._stack is not None:
+            return
+        stack = ExitStack()
+        try:
+            self._tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
+        except OSError as exc:
+            raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=self.path.parent) from None
+        self._stack = stack
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
+        cv2 = _cv2()
+        frame = _check_image(frame, "a video frame")
+        if frame.ndim == 2 or frame.shape[2] == 1:
+            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        elif frame.shape[2] == 4:
+            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+        size = (frame.shape[1], frame.shape[0])
+        self._open_tmp()
+        if self._writer is None:
+            with opencv_path(self._tmp) as name, c_stderr_silenced():
+                writer = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, size)
+            if not writer.isOpened():
+                writer.release()
+                raise InputError(f"OpenCV cannot write {self.path.suffix} video with codec {self.fourcc!r}", path=self.path)
+            self._writer, self.frame_size = writer, size
+        elif size != self.frame_size:
+            raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.path)
+        self._writer.write(np.ascontiguousarray(frame))
+        self.frames_written += 1
+
+    def close(self) -> Path:
+        """Finish the file, verify it and move it onto ``path``; returns ``path``."""
+        self.__exit__(None, None, None)
+        return self.path
+
+    def _verify(self) -> None:
+        n = count_video_frames(self._tmp)
+        if n != self.frames_written:
+            raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
+                             "written (disk full?); no video file made", path=self.path)
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self._writer is not None:
+            with c_stderr_silenced():
+                self._writer.release()
+            self._writer = None
+        stack, self._stack = self._stack, None
+        if stack is None:
+            return False
+        err = None
+        if exc_type is None:
+            if self.frames_written == 0:
+                err = InputError("no frames were written; no video file made", path=self.path)
+            else:
+                try:
+                    self._verify()
+                except InputError as e:
+                    err = e
+        if err is not None:
+            stack.__exit__(InputError, err, None)  # removes the temporary file
+            raise err
+        stack.__exit__(exc_type, exc, tb)
+        return False

@@ -1,0 +1,1192 @@
+"""Photos and videos end to end: detect faces, fit CANDIDE-3, write JSON, overlays, meshes, tables.
+
+Data flow::
+
+    image ─ detector ─▶ Detection (box, 68 landmarks) ─ fit_landmarks ─▶ FitResult
+          └────────────────────────────────────────────────────────────▶ FaceFit ─▶ ImageFit
+    ImageFit ─ write_outputs ─▶ NAME_overlay.png, NAME_face{k}.obj / .ply, then NAME.json
+    video ─ track_video ─▶ per-frame table (CSV, Parquet), overlay video, then NAME_track.json
+
+The files of one input are one set, written under temporary names and committed together with
+their JSON manifest last (:class:`candidefit.io.fileset.FileSet`); output names are made distinct
+and short enough by :func:`output_names`. Problems with the user's input are raised as
+:class:`candidefit.errors.InputError` naming the file.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import math
+import os
+import re
+import signal
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.options import FitOptions
+from candidefit.fit.result import FitResult, _clean
+from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.io.fileset import FileSet
+from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.wfm.lookup import load_model
+from candidefit.util.atomic import (
+    TMP_PREFIX,
+    atomic_path,
+    atomic_write_text,
+    remove_stale_temp_files,
+    temp_path,
+)
+from candidefit.util.files import DEFAULT_MAX_PIXELS
+from candidefit.util.signals import signals_deferred
+
+__all__ = [
+    "FaceFit",
+    "ImageFit",
+    "TrackResult",
+    "fit_image",
+    "write_outputs",
+    "overlay_image",
+    "track_video",
+    "frame_row",
+    "table_columns",
+    "write_table",
+    "check_output_dir",
+    "output_name",
+    "output_names",
+    "MAX_NAME_BYTES",
+    "ExponentialSmoother",
+    "WarmStart",
+    "WarmStartGuard",
+    "warm_start_point",
+    "camera_scale",
+    "fit_tracked_frame",
+    "WARM_START_LEAK",
+    "SHAPE_SETTLE_FRAMES",
+]
+
+#: Frames whose shape parameters are pooled (median) before the shape is fixed in tracking.
+SHAPE_SETTLE_FRAMES = 10
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True, eq=False)
+class FaceFit:
+    """One fitted face of an image.
+
+    Attributes
+    ----------
+    result : FitResult
+        The estimator's result.
+    landmarks : ndarray, shape (M, 2)
+        All landmarks of the face in ``scheme`` order (pixels), as detected or read.
+    scheme : str
+        Landmark scheme name (``'ibug68'`` for the detector).
+    box : tuple of 4 float
+        Face box ``(x0, y0, x1, y1)``: the detector's, or the landmarks' bounding box.
+    confidence : float or None
+        Detector score (None for given landmarks).
+    timing : dict
+        Seconds per stage: ``detection``, ``landmarks``, ``fit`` (None where a stage did not
+        run separately, e.g. dlib's landmarks are found inside its detection call).
+    source : str
+        ``'detector'`` or ``'landmarks'`` (read from a file or given as an array).
+    """
+
+    result: FitResult
+    landmarks: np.ndarray = field(repr=False)
+    scheme: str
+    box: tuple[float, float, float, float]
+    confidence: float | None
+    timing: dict
+    source: str = "detector"
+
+    def to_dict(self) -> dict[str, Any]:
+        """``FitResult.to_dict()`` plus ``box``, ``confidence``, ``scheme``, ``source``,
+        ``all_landmarks`` (every landmark of the scheme) and ``timing``.
+
+        ``landmarks`` / ``projected_landmarks`` are the feature points the fit used and their
+        fitted positions (the rows ``landmark_indices`` of the scheme).
+        """
+        d = self.result.to_dict()
+        d.update(_clean({
+            "box": list(self.box),
+            "confidence": self.confidence,
+            "scheme": self.scheme,
+            "source": self.source,
+            "all_landmarks": self.landmarks,
+            "timing": self.timing,
+        }))
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class ImageFit:
+    """The faces fitted in one image.
+
+    Attributes
+    ----------
+    source : str or None
+        The image file (None for an array).
+    image : ndarray or None
+        The ``HxWx3`` BGR image (None when only an image size was given).
+    image_size : (int, int)
+        ``(width, height)``.
+    faces : tuple of FaceFit
+        The picked face first (:func:`candidefit.photo.detect.select_faces`), then largest first.
+    n_detected : int
+        Faces the detector found, including those below the minimum score (more than
+        ``len(faces)`` unless all faces were asked for and all reached the minimum score).
+    timing : dict
+        Seconds: ``read`` (image file), ``detection`` (all faces), ``fit`` (all faces), ``total``.
+    """
+
+    source: str | None
+    image: np.ndarray | None = field(repr=False)
+    image_size: tuple[int, int]
+    faces: tuple[FaceFit, ...]
+    n_detected: int
+    timing: dict
+
+    def to_dict(self) -> dict[str, Any]:
+        """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``."""
+        return _clean({
+            "image": self.source,
+            "image_size": list(self.image_size),
+            "n_detected": self.n_detected,
+            "faces": [f.to_dict() for f in self.faces],
+            "timing": self.timing,
+        })
+
+
+# --------------------------------------------------------------------------- fitting photos
+
+
+def _fit_options(options: FitOptions | None, fit_kwargs: dict) -> FitOptions:
+    try:
+        return replace(options or FitOptions(), **fit_kwargs).validated()
+    except TypeError as exc:  # an unknown keyword
+        raise InputError(f"unknown fit option: {exc}") from None
+
+
+def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:
+    from candidefit.photo.imaging import read_image
+
+    if isinstance(image, (str, Path)):
+        return read_image(image, max_pixels), str(image)
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))) \
+            or min(img.shape[:2]) < 1:
+        raise InputError(f"an image must be a non-empty HxW or HxWx3 uint8 array, got {img.shape} {img.dtype}")
+    if img.ndim == 2 or img.shape[2] == 4:
+        import cv2
+
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR if img.ndim == 2 else cv2.COLOR_BGRA2BGR)
+    return img, None
+
+
+def _landmarks_box(landmarks: np.ndarray) -> tuple[float, float, float, float]:
+    from candidefit.photo.detect import landmarks_box
+
+    return tuple(float(v) for v in landmarks_box(landmarks))
+
+
+def fit_image(
+    image,
+    detector=None,
+    *,
+    landmarks=None,
+    scheme: str | LandmarkScheme = "ibug68",
+    all_faces: bool = False,
+    model: CandideModel | None = None,
+    options: FitOptions | None = None,
+    image_size: tuple[int, int] | None = None,
+    initial: FitResult | WarmStart | None = None,
+    fixed_shape: np.ndarray | None = None,
+    min_score: float | None = None,
+    max_pixels: int | None = DEFAULT_MAX_PIXELS,
+    **fit_kwargs,
+) -> ImageFit:
+    """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
+
+    Parameters
+    ----------
+    image : str, Path, ndarray or None
+        Image file, or ``HxWx3`` ``uint8`` BGR array. None only with ``landmarks`` and
+        ``image_size`` (a fit without a picture).
+    detector : LandmarkDetector, optional
+        E.g. :class:`candidefit.photo.detect.DlibDetector`; needed unless ``landmarks`` is given.
+    landmarks : str, Path or array_like (M, 2), optional
+        Landmarks of one face in ``scheme`` order (a ``.pts``/``.csv``/``.json`` file or an
+        array); the detector is not run.
+    scheme : str or LandmarkScheme
+        Scheme of ``landmarks`` (the detector's own scheme is used for detections).
+    all_faces : bool
+        Fit every detected face scoring at least ``min_score``; default only the pick of
+        :func:`candidefit.photo.detect.select_faces` (the largest face of comparable detector score).
+    model : CandideModel, optional
+    options : FitOptions, optional
+        Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
+    image_size : (int, int), optional
+        ``(width, height)`` when ``image`` is None.
+    initial : FitResult or WarmStart, optional
+        Warm start of the first face's fit, e.g. :func:`warm_start_point` of the previous video
+        frame's result.
+    fixed_shape : ndarray (14,), optional
+        Hold the shape parameters at these values (see :func:`candidefit.fit.fitting.fit_landmarks`).
+    min_score : float, optional
+        Detections scoring below this are dropped (default
+        :data:`candidefit.photo.detect.MIN_SCORE_DEFAULT`, ``--min-score``).
+    max_pixels : int or None
+        An image file of more pixels is refused before it is decoded (0 or None: no limit;
+        see :func:`candidefit.photo.imaging.read_image`).
+
+    Returns
+    -------
+    ImageFit
+        ``faces`` is empty when the detector found no face (not an error here; the command
+        line reports it).
+
+    Raises
+    ------
+    InputError
+        Unreadable image, bad landmarks or options, or neither detector nor landmarks.
+    """
+    t0 = time.perf_counter()
+    model = model if model is not None else load_model()
+    opts = _fit_options(options, fit_kwargs)
+    timing = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
+    if image is not None:
+        img, source = _load_image(image, max_pixels)
+        size = (int(img.shape[1]), int(img.shape[0]))
+    else:
+        if image_size is None or landmarks is None:
+            raise InputError("without an image, give landmarks and image_size (width, height)", param="image_size")
+        img, source = None, None
+        size = (int(image_size[0]), int(image_size[1]))
+        if size[0] <= 0 or size[1] <= 0:
+            raise InputError(f"image_size must be positive, got {size[0]} x {size[1]}", param="image_size")
+    timing["read"] = time.perf_counter() - t0
+
+    found: list[tuple[np.ndarray, str, tuple, float | None, str, dict]] = []
+    if landmarks is not None:
+        t = time.perf_counter()
+        if isinstance(landmarks, (str, Path)):
+            from candidefit.io.landmarks import read_landmarks
+
+            lm = read_landmarks(landmarks)
+        else:
+            lm = np.asarray(landmarks, dtype=float)
+        sch = scheme if isinstance(scheme, LandmarkScheme) else get_scheme(scheme, model)
+        if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] != sch.n_points:
+            where = str(landmarks) if isinstance(landmarks, (str, Path)) else None
+            raise InputError(f"{lm.shape[0] if lm.ndim == 2 else lm.shape} landmarks given, the scheme "
+                             f"{sch.name!r} has {sch.n_points} points", where)
+        timing["landmarks"] = time.perf_counter() - t
+        found.append((lm, sch, _landmarks_box(lm), None, "landmarks",
+                      {"detection": None, "landmarks": timing["landmarks"]}))
+        n_detected = 1
+    else:
+        if detector is None:
+            raise InputError("no detector and no landmarks: give landmarks or install the detector")
+        t = time.perf_counter()
+        from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
+
+        dets = list(detector.detect(img))
+        timing["detection"] = time.perf_counter() - t
+        n_detected = len(dets)
+        chosen = select_faces(dets, MIN_SCORE_DEFAULT if min_score is None else min_score, all_faces)
+        det_timing = getattr(detector, "last_timing", None) or {}
+        if det_timing.get("landmarks") is not None:  # the backend timed its two stages
+            timing["detection"], timing["landmarks"] = det_timing["detection"], det_timing["landmarks"]
+        for d in chosen:
+            found.append((np.asarray(d.landmarks, dtype=float), get_scheme(d.scheme, model), d.box,
+                          d.confidence, "detector",
+                          {"detection": det_timing.get("detection", timing["detection"]),
+                           "landmarks": det_timing.get("landmarks")}))
+    faces = []
+    for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
+        t = time.perf_counter()
+        res = fit_landmarks(lm, scheme=sch, model=model, options=opts, image_size=size,
+                            initial=initial if k == 0 else None, fixed_shape=fixed_shape)
+        t_fit = time.perf_counter() - t
+        timing["fit"] += t_fit
+        faces.append(FaceFit(res, lm, sch.name, tuple(float(v) for v in box), conf,
+                             {**t_stage, "fit": t_fit}, src))
+    timing["total"] = time.perf_counter() - t0
+    return ImageFit(source, img, size, tuple(faces), n_detected, timing)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def check_output_dir(path: str | Path) -> Path:
+    """Create ``path`` if needed, make sure files can be written into it, and remove the
+    temporary files earlier runs killed there left (:func:`candidefit.util.atomic.remove_stale_temp_files`).
+
+    Raises
+    ------
+    InputError
+        Naming the folder, if it is a file or cannot be created or written into.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError("output folder is a file", path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with signals_deferred():
+            os.unlink(temp_path(path, ".test"))
+    except OSError as exc:
+        raise InputError(f"cannot write into output folder: {exc.strerror or exc}", path) from None
+    remove_stale_temp_files(path)
+    return path
+
+
+#: Longest output name (bytes of the file-system encoding): file names stay below the usual
+#: 255-byte limit with every suffix added (``_track.partial.parquet``, ``-2``, ``_face12.obj``).
+MAX_NAME_BYTES = 200
+
+
+def _fs_len(text: str) -> int:
+    return len(os.fsencode(text))
+
+
+def output_name(stem: str) -> tuple[str, str | None]:
+    """The output name for an input of file stem ``stem``, and a note if it had to change.
+
+    A stem longer than :data:`MAX_NAME_BYTES` bytes is cut and given ``-`` and 8 hex digits of
+    its SHA-256 (so different long stems stay different); one that starts like candidefit's
+    temporary files (``.candidefit-tmp-``) gets a leading ``_``.
+
+    Returns
+    -------
+    (str, str or None)
+    """
+    name, note = stem, None
+    if _fs_len(name) > MAX_NAME_BYTES:
+        digest = hashlib.sha256(os.fsencode(stem)).hexdigest()[:8]
+        cut = ""
+        for ch in stem:  # keep whole characters
+            if _fs_len(cut + ch) > MAX_NAME_BYTES - 9:
+                break
+            cut += ch
+        name = f"{cut}-{digest}"
+        note = f"output name shortened to {name} (the file name is {_fs_len(stem)} bytes long)"
+    if name.startswith(TMP_PREFIX):
+        name = "_" + name
+        note = f"outputs named {name} (the name of a candidefit temporary file)"
+    return name, note
+
+
+def output_names(stems: Sequence[str]) -> list[tuple[str, str | None]]:
+    """Distinct output names for inputs of the given stems, deterministic in input order.
+
+    The first input of a stem keeps it (shortened by :func:`output_name` if too long); later
+    ones get ``-2``, ``-3``, ... (``a/obama.jpg``, ``b/obama.jpg`` -> ``obama``, ``obama-2``).
+
+    Returns
+    -------
+    list of (str, str or None)
+        The name of each input, and a note when it is not the plain stem.
+    """
+    taken: set[str] = set()
+    out = []
+    for stem in stems:  # one per input
+        base, note = output_name(stem)
+        name, k = base, 1
+        while name in taken:
+            k += 1
+            name = f"{base}-{k}"
+        if name != base:
+            note = f"outputs named {name} (an earlier input has the name {base})"
+        taken.add(name)
+        out.append((name, note))
+    return out
+
+
+def _owned_by(name: str, pattern: str) -> Callable[[str], bool]:
+    """Which file names belong to the output set of ``name`` (``pattern``: the suffixes)."""
+    rx = re.compile(re.escape(name) + pattern)
+    return lambda n: rx.fullmatch(n) is not None
+
+
+def _face_thickness(shape, landmarks: np.ndarray) -> int:
+    """Line width for one face: the image's default, but thinner on small faces (1 px per
+    150 px of the feature points' extent), so that the marks do not hide a small face."""
+    from candidefit.photo.imaging import line_thickness
+
+    extent = float(np.ptp(landmarks, axis=0).max()) if len(landmarks) else 0.0
+    return max(1, min(line_thickness(shape), int(round(extent / 150.0))))
+
+
+def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.ndarray | None = None,
+                  thickness: int | None = None) -> np.ndarray:
+    """The image with every fitted face drawn: wireframe, landmarks (dots), fitted positions (crosses).
+
+    Parameters
+    ----------
+    fit : ImageFit
+    model : CandideModel, optional
+        Source of the triangles (default: those of the first result).
+    image : ndarray, optional
+        Draw on this image instead of ``fit.image``.
+
+    Returns
+    -------
+    ndarray
+        A new BGR image.
+    """
+    from candidefit.photo.imaging import draw_overlay, mesh_edges
+
+    out = fit.image if image is None else image
+    if out is None:
+        raise InputError("no image to draw the overlay on")
+    for face in fit.faces:  # a few faces per image
+        r = face.result
+        edges = mesh_edges(model.triangles if model is not None else r.triangles)
+        t = thickness if thickness is not None else _face_thickness(out.shape, r.landmarks)
+        out = draw_overlay(out, r.projected_vertices(), edges, r.landmarks, r.projected_landmarks,
+                           thickness=t)
+    return out
+
+
+_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl))"
+
+
+def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
+                  model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
+                  overlay: bool = True) -> dict[str, Any]:
+    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set.
+
+    The files are written under temporary names and committed together, ``NAME.json`` last
+    (:class:`candidefit.io.fileset.FileSet`): files of an earlier result of the same name that
+    this one does not have (``NAME_face1.*`` of an earlier ``--all-faces`` run) are removed in
+    the same commit, and if anything fails (or the run is interrupted) no file of this set is
+    left and the earlier set stays as it was.
+
+    Parameters
+    ----------
+    fit : ImageFit
+    out_dir : str or Path
+        Created if missing (:func:`check_output_dir` also checks it can be written into).
+    name : str, optional
+        File stem; default the image file's stem (``'landmarks'`` without an image file).
+    model : CandideModel, optional
+        Triangles for the overlay and meshes (default: the result's).
+    meshes : sequence of str
+        Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`); a
+        face without a head pose gets none (its JSON warnings say why).
+    overlay : bool
+        Write the overlay (skipped when there is no image).
+
+    Returns
+    -------
+    dict
+        The JSON object written: ``fit.to_dict()`` plus ``outputs``: ``name``, ``json``,
+        ``overlay``, ``meshes`` (paths) and ``files`` (``name``, ``bytes``, ``sha256`` of
+        every file of the set but the JSON).
+
+    Raises
+    ------
+    InputError
+        A file cannot be written (naming it); nothing of this set is left.
+    """
+    from candidefit.io.mesh import mesh_bytes
+    from candidefit.photo.imaging import encode_image
+
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create output folder: {exc.strerror or exc}", out_dir) from None
+    stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
+    outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
+                               "meshes": []}
+    with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
+        if overlay and fit.image is not None:
+            fname = f"{stem}_overlay.png"
+            _write_bytes(files.temp(fname), encode_image(overlay_image(fit, model), ".png", out_dir / fname),
+                         out_dir / fname)
+            outputs["overlay"] = str(out_dir / fname)
+        for k, face in enumerate(fit.faces):
+            r = face.result
+            if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+                continue
+            tri = model.triangles if model is not None else r.triangles
+            vertices = r.camera_vertices()
+            for ext in meshes:
+                fname = f"{stem}_face{k}.{ext}"
+                _write_bytes(files.temp(fname), mesh_bytes(vertices, tri, ext, path=out_dir / fname),
+                             out_dir / fname)
+                outputs["meshes"].append(str(out_dir / fname))
+        d = fit.to_dict()
+        outputs["files"] = files.listing()
+        d["outputs"] = outputs
+        files.commit(d)
+    return d
+
+
+def _write_bytes(tmp: Path, data: bytes, shown_as: Path) -> None:
+    try:
+        tmp.write_bytes(data)
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", shown_as) from None
+
+
+# --------------------------------------------------------------------------- video tracking
+
+
+class ExponentialSmoother:
+    """Causal exponential smoothing of a parameter vector, ``y_t = α·x_t + (1 − α)·y_{t−1}``.
+
+    Parameters
+    ----------
+    alpha : float
+        In (0, 1]; 1 is no smoothing. ``reset()`` after a frame without a face.
+    """
+
+    def __init__(self, alpha: float):
+        if not (0.0 < alpha <= 1.0):
+            raise InputError(f"smooth must be in (0, 1], got {alpha}", param="smooth")
+        self.alpha = float(alpha)
+        self.state: np.ndarray | None = None
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        self.state = x.copy() if self.state is None else self.alpha * x + (1.0 - self.alpha) * self.state
+        return self.state.copy()
+
+    def reset(self) -> None:
+        self.state = None
+
+
+#: Fraction ``κ`` of the previous frame's action parameters dropped from a warm start
+#: (``a₀ = (1 − κ)·a_prev``); see :func:`warm_start_point`.
+WARM_START_LEAK = 0.1
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """The starting point of a warm-started fit (read by :func:`candidefit.fit.fitting.fit_landmarks`
+    as its ``initial``): shape and action parameters, no camera (so the camera is estimated
+    afresh by the DLT from the model at these parameters)."""
+
+    shape: np.ndarray
+    animation: np.ndarray
+    camera: None = None
+
+
+def warm_start_point(previous: FitResult, leak: float = WARM_START_LEAK) -> WarmStart:
+    """The warm start of the next frame: actions ``a₀ = (1 − κ)·a_prev``, neutral shape, no camera.
+
+    Why not the previous camera and parameters as they are: the fit stops early (``tol``, see
+    docs/estimator.md) in a flat valley where the projective camera's 11 degrees of freedom and
+    the shape/action units trade off. Started from the previous result, every frame continues
+    that descent by an iteration or two, and over a video the camera walks down the valley
+    (pitch drift, focal length collapse, finally an exploded mesh). Re-estimating the camera by
+    the DLT every frame anchors the pose; the leak ``κ`` bounds the drift of the parameters
+    (a step δ per frame settles at ``|Δp| ≈ δ/κ`` instead of growing). The shape starts neutral:
+    until the video's shape is fixed (:func:`track_video`), each frame estimates its own, as a
+    cold fit does, so that their median pools independent estimates; afterwards the fixed
+    shape replaces it.
+
+    Parameters
+    ----------
+    previous : FitResult
+        The previous frame's fit.
+    leak : float
+        ``κ`` in [0, 1]; 0 keeps the parameters, 1 is a cold start.
+
+    Returns
+    -------
+    WarmStart
+    """
+    if not 0.0 <= leak <= 1.0:
+        raise InputError(f"warm-start leak must be in [0, 1], got {leak}")
+    return WarmStart(np.zeros_like(np.asarray(previous.shape, dtype=float)),
+                     (1.0 - float(leak)) * np.asarray(previous.animation, dtype=float))
+
+
+def _feature_radius(points: np.ndarray) -> float:
+    """RMS distance of the feature points from their centroid (pixels)."""
+    return float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1))))
+
+
+def camera_scale(result: FitResult) -> float | None:
+    """Pixels per model unit at the face, ``f / t_z`` of the (pinhole) pose camera.
+
+    None when the fit has no pose camera or the face is not in front of the camera.
+    """
+    cam = result.pose_camera
+    if cam is None or not (math.isfinite(cam.t[2]) and cam.t[2] > 0):
+        return None
+    return float(cam.focal_length / cam.t[2])
+
+
+class WarmStartGuard:
+    """Decides whether a warm-started fit is as good as a cold fit would be, by cheap tests.
+
+    A warm start is accepted only if all of these hold (else the frame is refitted cold):
+
+    1. everything is finite and the face is in front of the camera;
+    2. the fit error relative to the face size, ``rmse / ρ`` (ρ the feature points' RMS radius),
+       is at most ``error_factor`` times the median of the last ``history`` accepted frames
+       (plus ``error_slack``);
+    3. the camera scale (:func:`camera_scale`) is within a factor ``scale_factor`` of the
+       median of the last accepted frames;
+    4. every projected mesh vertex lies inside the face box widened by ``box_margin`` box
+       sizes on each side.
+
+    Parameters
+    ----------
+    error_factor, error_slack, scale_factor, box_margin : float
+    history : int
+        Accepted frames remembered (:meth:`record`); :meth:`reset` after a frame without a face.
+    """
+
+    def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
+                 box_margin: float = 1.0, history: int = 10):
+        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
+        self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
+        self._errors: list[float] = []
+        self._scales: list[float] = []
+
+    def reset(self) -> None:
+        """Forget the accepted frames (a new shot, or a frame without a face)."""
+        self._errors.clear()
+        self._scales.clear()
+
+    def record(self, face: FaceFit) -> None:
+        """Remember an accepted frame's relative error and camera scale."""
+        r = face.result
+        rho = _feature_radius(r.landmarks)
+        scale = camera_scale(r)
+        if rho > 0 and math.isfinite(r.reprojection_rmse_px):
+            self._errors = (self._errors + [r.reprojection_rmse_px / rho])[-self.history:]
+        if scale is not None:
+            self._scales = (self._scales + [scale])[-self.history:]
+
+    def rejection(self, face: FaceFit) -> str | None:
+        """Why the warm-started ``face`` is not accepted, or None if it is.
+
+        Returns
+        -------
+        str or None
+            ``'not finite'``, ``'fit error'``, ``'camera scale'`` or ``'mesh outside the face box'``.
+        """
+        r = face.result
+        verts = r.projected_vertices()
+        scale = camera_scale(r)
+        if not (np.all(np.isfinite(verts)) and math.isfinite(r.reprojection_rmse_px)) or scale is None:
+            return "not finite"
+        rho = _feature_radius(r.landmarks)
+        if self._errors and r.reprojection_rmse_px / max(rho, 1e-12) > \
+                self.error_factor * float(np.median(self._errors)) + self.error_slack:
+            return "fit error"
+        if self._scales:
+            ratio = scale / float(np.median(self._scales))
+            if not (1.0 / self.scale_factor <= ratio <= self.scale_factor):
+                return "camera scale"
+        x0, y0, x1, y1 = face.box
+        mx, my = self.box_margin * (x1 - x0), self.box_margin * (y1 - y0)
+        if np.any(verts[:, 0] < x0 - mx) or np.any(verts[:, 0] > x1 + mx) or \
+                np.any(verts[:, 1] < y0 - my) or np.any(verts[:, 1] > y1 + my):
+            return "mesh outside the face box"
+        return None
+
+
+def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
+                fixed_shape: np.ndarray | None) -> ImageFit:
+    """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
+    face = fit.faces[0]
+    t = time.perf_counter()
+    res = fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), model=model,
+                        options=options, image_size=fit.image_size, fixed_shape=fixed_shape)
+    t_fit = time.perf_counter() - t
+    cold = replace(face, result=res, timing={**face.timing, "fit": face.timing["fit"] + t_fit})
+    return replace(fit, faces=(cold, *fit.faces[1:]),
+                   timing={**fit.timing, "fit": fit.timing["fit"] + t_fit})
+
+
+def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
+                      previous: FitResult | None, guard: WarmStartGuard | None,
+                      fixed_shape: np.ndarray | None = None,
+                      leak: float = WARM_START_LEAK,
+                      min_score: float | None = None) -> tuple[ImageFit, bool, str | None]:
+    """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
+
+    Parameters
+    ----------
+    frame : ndarray
+        ``HxWx3`` BGR frame.
+    detector, model, options
+        As for :func:`fit_image`.
+    previous : FitResult or None
+        The previous frame's fit (None: fit cold).
+    guard : WarmStartGuard or None
+        Tests the warm-started fit (None: accept it untested).
+    fixed_shape : ndarray (14,), optional
+    leak : float
+        See :func:`warm_start_point`.
+    min_score : float, optional
+        As for :func:`fit_image`.
+
+    Returns
+    -------
+    fit : ImageFit
+    warm : bool
+        Whether the first face's result is the warm-started fit.
+    rejected : str or None
+        The guard's reason when a warm start was rejected (the frame was then fitted cold).
+    """
+    start = warm_start_point(previous, leak) if previous is not None else None
+    fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
+                    min_score=min_score)
+    if not fit.faces:
+        return fit, False, None
+    if start is None:
+        return fit, False, None
+    reason = guard.rejection(fit.faces[0]) if guard is not None else None
+    if reason is None:
+        return fit, True, None
+    return _refit_cold(fit, model, options, fixed_shape), False, reason
+
+
+def table_columns(model: CandideModel) -> list[str]:
+    """Column names of the per-frame table, in order."""
+    return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
+             "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
+             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start"]
+            + [f"shape:{n}" for n in model.shape_unit_names]
+            + [f"animation:{n}" for n in model.animation_unit_names])
+
+
+def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
+              shape: np.ndarray | None = None, animation: np.ndarray | None = None,
+              shape_fixed: bool = False, warm_start: bool = False) -> dict[str, Any]:
+    """One row of the per-frame table (NaN where no face was found).
+
+    ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions);
+    ``warm_start`` says whether the fit is the warm-started one (False: fitted cold).
+    """
+    row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
+    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
+               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start))
+    if face is None:
+        row["e_flip"] = None
+        return row
+    r = face.result
+    pose = r.pose_dict() or {}  # no head pose: NaN pose columns
+    t = list(np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()) + [np.nan]
+    row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
+               confidence=np.nan if face.confidence is None else face.confidence,
+               yaw_deg=pose.get("yaw", np.nan), pitch_deg=pose.get("pitch", np.nan), roll_deg=pose.get("roll", np.nan),
+               tx=t[0], ty=t[1], tz=t[2],
+               scale_or_focal=pose.get("scale", pose.get("focal_length", np.nan)),
+               e_flip=int(r.e_flip), e_flipw=r.e_flipw,
+               reprojection_rmse_px=r.reprojection_rmse_px)
+    s = r.shape if shape is None else shape
+    a = r.animation if animation is None else animation
+    row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s)})
+    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a)})
+    return row
+
+
+def _csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _have_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _write_parquet(rows: Sequence[dict], columns: Sequence[str], path: Path) -> None:
+    """Encode in memory and write with Python (pyarrow takes no non-UTF-8 file name)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pydict({c: [r.get(c) for r in rows] for c in columns}), sink)
+    path.write_bytes(sink.getvalue().to_pybytes())
+
+
+def _write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Path,
+                       parquet_path: Path | None, shown_as: Path) -> None:
+    """Write the table straight into the given (temporary) files."""
+    try:
+        csv_path.write_text(_csv_text(rows, columns), encoding="utf-8")
+        if parquet_path is not None:
+            _write_parquet(rows, columns, parquet_path)
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", shown_as) from None
+
+
+def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
+    """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports).
+
+    Each file is written atomically (:func:`candidefit.util.atomic.atomic_path`).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    path = Path(path)
+    try:
+        atomic_write_text(path, _csv_text(rows, columns))
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", path) from None
+    written = [path]
+    if not _have_pyarrow():
+        return written
+    pq_path = path.with_suffix(".parquet")
+    try:
+        with atomic_path(pq_path) as tmp:
+            _write_parquet(rows, columns, tmp)
+    except OSError as exc:
+        raise InputError(f"cannot write table: {exc.strerror or exc}", pq_path) from None
+    written.append(pq_path)
+    return written
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """What :func:`track_video` did.
+
+    Attributes
+    ----------
+    rows : list of dict
+        The per-frame table (:func:`frame_row`), one row per decoded frame.
+    columns : list of str
+    shape : ndarray or None
+        The shared shape parameters once settled (None if fewer than ``settle_frames`` frames
+        had a face).
+    files : dict
+        ``name`` (the output name), ``table`` (list of paths), ``video`` (path or None),
+        ``json`` (the manifest, or None when nothing was written).
+    warnings : list of str
+        E.g. a truncated video, warm starts rejected.
+    warm_start_rejected : list of (int, str)
+        Frames whose warm-started fit the :class:`WarmStartGuard` rejected (they were fitted
+        cold), with the reason.
+    complete : bool
+        False for a run interrupted before the end (its table is the ``.partial`` set).
+    interrupted : int or None
+        The signal number that interrupted the run (``signal.SIGINT``, ``signal.SIGTERM``).
+    """
+
+    rows: list
+    columns: list
+    shape: np.ndarray | None
+    files: dict
+    warnings: list
+    warm_start_rejected: list = field(default_factory=list)
+    complete: bool = True
+    interrupted: int | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.rows)
+
+    @property
+    def n_found(self) -> int:
+        return sum(1 for r in self.rows if r["face_found"])
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), ``complete``,
+        ``interrupted_by``, shared shape, files, warnings."""
+        return _clean({"frames": self.n_frames, "frames_with_face": self.n_found,
+                       "complete": self.complete,
+                       "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
+                       "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
+                       "warm_start_rejected": len(self.warm_start_rejected),
+                       "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
+                       "shape": None if self.shape is None else self.shape,
+                       "files": self.files, "warnings": self.warnings})
+
+
+def track_video(
+    video: str | Path,
+    detector,
+    out_dir: str | Path,
+    *,
+    model: CandideModel | None = None,
+    options: FitOptions | None = None,
+    settle_frames: int = SHAPE_SETTLE_FRAMES,
+    share_shape: bool = True,
+    warm_start: bool = True,
+    smooth: float | None = None,
+    write_video: bool = True,
+    progress: bool = False,
+    max_frames: int | None = None,
+    name: str | None = None,
+    on_frame: Callable[[int, FaceFit | None], None] | None = None,
+    min_score: float | None = None,
+    **fit_kwargs,
+) -> TrackResult:
+    """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
+
+    Each frame: the chosen face (:func:`fit_image`) is fitted, starting from the previous
+    frame's parameters when that frame had a face (``warm_start``; :func:`warm_start_point`:
+    the camera is re-estimated every frame and the parameters leak towards the neutral face).
+    The warm-started fit is kept only if the :class:`WarmStartGuard` accepts it; otherwise the
+    frame is refitted cold, ``warm_start`` is false in its row, and the frame is counted in
+    ``warm_start_rejected`` and a warning. Once ``settle_frames`` frames
+    have a face, the shape parameters are fixed to the median of their shapes and later frames
+    are fitted with that shape (the first frames keep their own; ``shape_fixed`` marks the rows).
+    ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
+    the table and the overlay (``e_flip`` and the error are those of the unsmoothed fit).
+    Frames without a face get a row with ``face_found`` false, and the plain frame in the video.
+
+    Parameters
+    ----------
+    video : str or Path
+    detector : LandmarkDetector
+    out_dir : str or Path
+    model, options, **fit_kwargs
+        As for :func:`fit_image`.
+    settle_frames : int
+        Frames pooled before the shape is fixed.
+    share_shape : bool
+        Fix the shape after ``settle_frames`` (else every frame estimates its own).
+    warm_start : bool
+        Start each fit from the previous frame's result (False: every frame is fitted cold,
+        ``--no-warm-start``).
+    smooth : float, optional
+        Exponential smoothing factor in (0, 1] for the action parameters.
+    write_video : bool
+    progress : bool
+        Show a progress bar with frames per second on stderr (rich).
+    max_frames : int, optional
+        Stop after this many frames.
+    on_frame : callable, optional
+        Called as ``on_frame(index, face)`` after every frame (``face`` None without a face).
+    min_score : float, optional
+        Lowest detector score of a face (:func:`fit_image`).
+    name : str, optional
+        Output name (default the video's stem, see :func:`output_name`).
+
+    Returns
+    -------
+    TrackResult
+        The files are one set committed together (:class:`candidefit.io.fileset.FileSet`), the
+        manifest ``NAME_track.json`` last; the overlay video is read back and its frames
+        counted before it replaces anything. Interrupted (KeyboardInterrupt: SIGINT, or
+        SIGTERM inside :func:`candidefit.util.signals.signals_raise`) after some frames: the
+        table of the frames done is committed as the separate set ``NAME_track.partial.json``
+        / ``NAME_track.partial.csv`` (``complete`` false, no video; an earlier complete set
+        stays) and returned with ``complete`` False; the caller decides whether to stop.
+
+    Raises
+    ------
+    InputError
+        Missing, corrupt or empty video (before anything is written), bad options, an output
+        folder that cannot be written, an overlay video that reads back short (nothing of the
+        set is then written and an earlier set stays).
+    """
+    from candidefit.photo.imaging import VideoOverlayWriter, iter_video_frames
+
+    model = model if model is not None else load_model()
+    opts = _fit_options(options, fit_kwargs)
+    if settle_frames < 1:
+        raise InputError(f"settle_frames must be at least 1, got {settle_frames}", param="settle_frames")
+    smoother = ExponentialSmoother(smooth) if smooth is not None else None
+    video = Path(video)
+    with warnings.catch_warnings(record=True) as wlist:
+        warnings.simplefilter("always")
+        frames = iter_video_frames(video)  # raises on a missing/corrupt video
+        fps, total = frames.fps, frames.frame_count
+        out_dir = check_output_dir(out_dir)
+        stem = name if name is not None else output_name(video.stem)[0]
+        columns = table_columns(model)
+        rows: list[dict] = []
+        shapes: list[np.ndarray] = []
+        fixed_shape: np.ndarray | None = None
+        previous: FitResult | None = None
+        guard = WarmStartGuard()
+        rejected: list[tuple[int, str]] = []
+        fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
+                       previous=[f"{stem}_track.partial.json"])
+        writer = VideoOverlayWriter(fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False) if write_video else None
+        bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
+        interrupted: int | None = None
+        try:
+            if writer is not None:
+                writer.__enter__()
+            for index, t_s, frame in frames:
+                if max_frames is not None and index >= max_frames:
+                    break
+                fit, warm, reason = fit_tracked_frame(frame, detector, model, opts,
+                                                      previous if warm_start else None, guard, fixed_shape,
+                                                      min_score=min_score)
+                face = fit.faces[0] if fit.faces else None
+                previous = face.result if face is not None else None
+                if reason is not None:
+                    rejected.append((index, reason))
+                if face is not None:
+                    guard.record(face)
+                else:
+                    guard.reset()
+                animation = None
+                if face is not None:
+                    if fixed_shape is None:
+                        shapes.append(face.result.shape.copy())
+                    animation = smoother(face.result.animation) if smoother is not None else None
+                elif smoother is not None:
+                    smoother.reset()
+                rows.append(frame_row(model, index, t_s, face, None, animation,
+                                      shape_fixed=fixed_shape is not None, warm_start=warm))
+                if writer is not None:
+                    writer.write(_frame_overlay(frame, face, model, animation))
+                if on_frame is not None:
+                    on_frame(index, face)
+                if share_shape and fixed_shape is None and len(shapes) >= settle_frames:
+                    fixed_shape = np.median(np.array(shapes), axis=0)
+                if bar is not None:
+                    bar.advance()
+        except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
+            interrupted = getattr(exc, "signum", int(signal.SIGINT))
+            if writer is not None:
+                writer.__exit__(type(exc), exc, exc.__traceback__)
+        except BaseException as exc:
+            if writer is not None:
+                writer.__exit__(type(exc), exc, exc.__traceback__)
+            fset.discard()
+            raise
+        finally:
+            frames.close()
+            if bar is not None:
+                bar.stop()
+        try:
+            return _commit_track(fset, writer, video, stem, rows, columns, fixed_shape, wlist, rejected,
+                                 interrupted)
+        except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
+            if interrupted is not None or fset.committed:
+                raise
+            fset.discard()
+            return _commit_track(fset, None, video, stem, rows, columns, fixed_shape, wlist, rejected,
+                                 getattr(exc, "signum", int(signal.SIGINT)))
+        finally:
+            fset.discard()
+
+
+def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
+    """The warnings of a tracked video: those issued (a truncated video, ...) and the warm starts rejected."""
+    caught = [str(w.message) for w in wlist]
+    if rejected:
+        reasons = sorted({r for _, r in rejected})
+        caught.append(f"warm start rejected on {len(rejected)} of {len(rows)} frames "
+                      f"({', '.join(reasons)}); those frames were fitted cold")
+    return caught
+
+
+_TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet)|_overlay\.mp4)"
+_PARTIAL_FILES = r"_track\.partial\.(csv|parquet)"
+
+
+def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, columns: list,
+                  shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None) -> TrackResult:
+    """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
+    ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
+    or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
+    (``complete: false``) with ``NAME_track.partial.csv`` (+ ``.parquet``) and no video, which
+    leaves an earlier complete set in place."""
+    out_dir = fset.folder
+    partial = interrupted is not None
+    files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
+    if partial:
+        fset.discard()  # the overlay video of the frames done is not kept
+        if not rows:
+            return TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
+                               complete=False, interrupted=interrupted)
+        target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
+        base = f"{stem}_track.partial"
+    else:
+        if writer is not None:
+            writer.close()  # verified: raises if the file reads back short
+            files["video"] = str(out_dir / f"{stem}_overlay.mp4")
+        target, base = fset, f"{stem}_track"
+    with target:
+        names = [f"{base}.csv"] + ([f"{base}.parquet"] if _have_pyarrow() else [])
+        temps = [target.temp(n) for n in names]
+        _write_table_files(rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
+        files["table"] = [str(out_dir / n) for n in names]
+        files["json"] = str(out_dir / target.manifest)
+        result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
+                             complete=not partial, interrupted=interrupted)
+        doc = {"video": str(video), **result.summary()}
+        doc.pop("files")
+        doc["outputs"] = {**files, "files": target.listing()}
+        target.commit(doc)
+    return result
+
+
+def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
+    """A video frame with the face's wireframe (with the smoothed actions, if given)."""
+    from candidefit.photo.imaging import draw_overlay, mesh_edges
+
+    if face is None:
+        return frame
+    r = face.result
+    v = r.v_hat
+    if animation is not None:
+        v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
+    pts = r.camera.project(v)
+    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.landmarks, r.projected_landmarks)
+
+
+class _RichBar:
+    def __init__(self, total: int | None):
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+        )
+
+        class _Fps(TextColumn):
+            def render(self, task):  # noqa: D401 - rich API
+                from rich.text import Text
+
+                speed = task.finished_speed or task.speed
+                return Text(f"{speed:.2f} frames/s" if speed else "-- frames/s")
+
+        self._p = Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), _Fps(""),
+                           TimeElapsedColumn(), console=Console(stderr=True), transient=False)
+        self._p.start()
+        self._task = self._p.add_task("track", total=total)
+
+    def advance(self) -> None:
+        self._p.advance(self._task)
+
+    def stop(self) -> None:
+        self._p.stop()
+
+
+def _progress(show: bool, total: int | None):
+    return _RichBar(total) if show else None
+

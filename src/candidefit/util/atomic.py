@@ -1,0 +1,158 @@
+"""File-system helpers shared by every writer and reader.
+
+- Temporary files are named ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` (:data:`TMP_PREFIX`, ASCII,
+  the writing process's id): :func:`remove_stale_temp_files` removes those of processes that
+  no longer run (a run killed with SIGKILL), never those of a running process.
+- :func:`atomic_path` writes one file atomically; :class:`FileSet` writes the files of one
+  result and commits them together, its JSON manifest last (the protocol is in
+  :class:`FileSet`).
+- (Reading user-given input files safely is :mod:`candidefit.util.files`'s job.)
+- :func:`opencv_path` gives OpenCV a path it can take: OpenCV crashes (SIGSEGV) on a ``str``
+  holding undecodable bytes (``os.fsdecode`` surrogates), so such paths go through an ASCII
+  symbolic link in a temporary folder.
+- :func:`signals_raise` turns SIGTERM into an exception like SIGINT's, so that every context
+  manager cleans up; :func:`signals_deferred` holds SIGINT/SIGTERM back during a commit.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from candidefit.util.signals import signals_deferred
+
+__all__ = [
+    "TMP_PREFIX",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "atomic_path",
+    "temp_path",
+    "remove_stale_temp_files",
+]
+
+#: Start of the name of every temporary file candidefit makes beside its outputs.
+TMP_PREFIX = ".candidefit-tmp-"
+_TMP_NAME = re.compile(re.escape(TMP_PREFIX) + r"(\d+)-")
+
+
+# --------------------------------------------------------------------------- temporary files
+
+
+def temp_path(folder: str | Path, suffix: str = "") -> Path:
+    """Create an empty temporary file ``FOLDER/.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` and return it.
+
+    The name is ASCII whatever the folder's name (only ``suffix`` is kept from the target, so
+    writers that look at the extension, OpenCV and trimesh, pick the right format).
+    """
+    if suffix and not suffix.isascii():
+        suffix = ""
+    fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{os.getpid()}-", suffix=suffix, dir=folder)
+    os.close(fd)
+    return Path(tmp)
+
+
+def _unlink(path: str | Path) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _publishable(tmp: str | Path) -> None:
+    """Give a finished temporary file the usual mode (mkstemp makes 0600) and flush it to disk."""
+    os.chmod(tmp, 0o666 & ~_umask())
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it onto ``path``.
+
+    An exception (or an interrupted run, see :func:`signals_raise`) leaves no half-written file
+    at ``path`` and removes the temporary file. The temporary name keeps ``path``'s suffix
+    (or ``suffix``).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = None
+    try:
+        with signals_deferred():  # no signal between creating the file and knowing its name
+            tmp = temp_path(path.parent, suffix or path.suffix)
+        yield tmp
+        _publishable(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if tmp is not None:
+            _unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _pid_running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_temp_files(folder: str | Path) -> list[Path]:
+    """Remove the temporary files of earlier runs into ``folder`` whose process has ended.
+
+    Only files named ``.candidefit-tmp-PID-*`` are touched, and only when no process ``PID``
+    runs (a concurrent run's files stay).
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:  # one folder listing
+        m = _TMP_NAME.match(name)
+        if m is None or _pid_running(int(m.group(1))):
+            continue
+        p = Path(folder) / name
+        try:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+        except OSError:
+            pass
+    return removed

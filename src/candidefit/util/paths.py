@@ -1,0 +1,68 @@
+"""Paths: where the shared data lies (``../shared`` beside the repository checkout), how a path is
+shown in a message, and a path OpenCV can take."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from candidefit.errors import InputError
+
+__all__ = ["shared_dir", "shown_path", "opencv_path"]
+
+
+def shared_dir() -> Path:
+    """``../shared`` relative to the repository root (``src/candidefit/util/paths.py`` → root is
+    ``parents[3]``): the model, the landmark table, the demo photos and the eos files."""
+    return Path(__file__).resolve().parents[3].parent / "shared"
+
+
+# --------------------------------------------------------------------------- reading input files
+
+
+def shown_path(path: str | Path) -> str:
+    """``path`` as printable text: bytes that are not UTF-8 appear as ``\\xff`` escapes."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def _opencv_safe(s: str) -> bool:
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+@contextmanager
+def opencv_path(path: str | Path) -> Iterator[str]:
+    """A path string for OpenCV's file functions (VideoCapture, VideoWriter) naming ``path``.
+
+    OpenCV converts a ``str`` argument to UTF-8 and crashes (SIGSEGV) on one holding
+    undecodable bytes, as ``os.fsdecode`` makes for non-UTF-8 file names. Such a path is
+    reached through an ASCII symbolic link in a new temporary folder, removed afterwards:
+    a link to the parent folder when the file name itself is safe (so a file OpenCV creates
+    lands in the right folder), else a link to the file.
+    """
+    s = os.fspath(path)
+    if _opencv_safe(s):
+        yield s
+        return
+    base = tempfile.mkdtemp(prefix="candidefit-")
+    try:
+        if not _opencv_safe(base):
+            raise InputError(f"the temporary folder {shown_path(base)} is not UTF-8; set TMPDIR")
+        p = Path(os.path.abspath(s))
+        if _opencv_safe(p.name):
+            os.symlink(p.parent, os.path.join(base, "d"))
+            yield os.path.join(base, "d", p.name)
+        else:
+            suffix = p.suffix if p.suffix.isascii() and _opencv_safe(p.suffix) else ""
+            link = os.path.join(base, "f" + suffix)
+            os.symlink(p, link)
+            yield link
+    finally:
+        shutil.rmtree(base, ignore_errors=True)

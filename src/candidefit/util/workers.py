@@ -1,0 +1,138 @@
+"""Worker processes of the experiments (:mod:`candidefit.evaluation.protocol`, :mod:`candidefit.evaluation.prior_study`).
+
+:func:`run_in_workers` runs a function over a list of tasks in a process pool and yields the
+results as they finish, with the interrupt handling both experiments need: Ctrl-C (SIGINT)
+reaches the whole process group, so the workers ignore it and the caller alone handles it; it is
+held back while the workers are forked; on Ctrl-C or any error the queued tasks are cancelled and
+the running workers terminated at once; a worker that dies is one :class:`CandidefitError`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+
+from candidefit.errors import CandidefitError
+
+__all__ = ["run_in_workers", "usable_cpus"]
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list) -> None:
+    """Worker set-up: SIGINT ignored (the caller alone handles Ctrl-C and terminates the
+    workers), the caller's warning filters, one BLAS thread, then ``initializer(*initargs)``."""
+    import signal
+    import warnings
+
+    from threadpoolctl import threadpool_limits
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warnings.filters[:] = warning_filters
+    threadpool_limits(1)  # in force for the worker's life (nothing restores it)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
+                   initargs: tuple = (), what: str = "an evaluation") -> Iterator:
+    """Yield ``fn(task)`` of every task, computed by ``jobs`` worker processes, as they finish.
+
+    If the caller stops early (Ctrl-C's ``KeyboardInterrupt``, an error; close the generator,
+    e.g. with :func:`contextlib.closing`), the queued tasks are cancelled and the running workers
+    terminated at once, instead of waiting for them.
+
+    Parameters
+    ----------
+    fn : callable
+        A module-level function (picklable) of one task.
+    tasks : sequence
+    jobs : int
+        Worker processes.
+    initializer : callable, optional
+        Run once in each worker (after SIGINT, warning filters and BLAS threads are set).
+    initargs : tuple
+    what : str
+        Names the pool in the error of a dead worker ("an evaluation worker process died").
+
+    Yields
+    ------
+    object
+        ``fn(task)``, in the order the tasks finish.
+
+    Raises
+    ------
+    CandidefitError
+        A worker process died (out of memory, a signal).
+    """
+    import warnings
+
+    ex = None
+    try:
+        with _sigint_deferred():  # the workers are forked in here
+            ex = ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
+                                     initargs=(initializer, tuple(initargs), list(warnings.filters)))
+            futures = [ex.submit(fn, t) for t in tasks]
+        for fut in as_completed(futures):
+            try:
+                yield fut.result()
+            except BrokenProcessPool as exc:  # a worker was killed (out of memory, a signal)
+                raise CandidefitError(f"{what} worker process died ({exc}); nothing was written; "
+                                      "try fewer jobs") from None
+    except BaseException:
+        if ex is not None:
+            _terminate_workers(ex)
+        raise
+    ex.shutdown(wait=True)
+
+
+@contextmanager
+def _sigint_deferred():
+    """Hold Ctrl-C (SIGINT) back while the block runs, then deliver it as it would have been.
+
+    A ``KeyboardInterrupt`` raised while a worker process is forked lands in the interpreter's
+    fork handlers (e.g. the one releasing the ``logging`` lock), where it is ignored and leaves
+    the lock taken: the next fork then waits forever. Outside the main thread (where Python
+    runs signal handlers) this does nothing.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:  # deliver it now, as the handler in place before would have
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous != signal.SIG_IGN:
+                raise KeyboardInterrupt
+
+
+def _terminate_workers(ex: ProcessPoolExecutor) -> None:
+    """Kill the running workers and cancel what is queued (``terminate_workers`` from Python
+    3.14; before it, through the executor's table of worker processes)."""
+    terminate = getattr(ex, "terminate_workers", None)
+    if terminate is not None:
+        terminate()
+        return
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    for proc in procs:
+        proc.terminate()
+    ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(timeout=2)
