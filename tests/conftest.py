@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DIR = REPO_ROOT.parent / "shared"

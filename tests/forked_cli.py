@@ -16,7 +16,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-import candidefit.cli.app.app  # noqa: F401 - imported once here, not in every child
+import candidefit.cli.app  # noqa: F401 - imported once here, not in every child
 
 __all__ = ["Child", "start_cli", "run_cli", "TIMEOUT_EXIT"]
 
@@ -96,7 +96,7 @@ def start_cli(args, logdir: Path, cwd: Path | None = None) -> Child:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             if cwd is not None:
                 os.chdir(cwd)
-            from candidefit.cli.app.app import main
+            from candidefit.cli.app import main
 
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             code = main(argv)

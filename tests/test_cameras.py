@@ -496,7 +496,7 @@ def test_estimate_pinhole_with_focal_length():
 
 
 def test_estimate_pinhole_candide_model():
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
 
     try:
         model = load_model()

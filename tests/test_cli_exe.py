@@ -100,8 +100,8 @@ def test_model_without_the_schemes_vertices_is_one_line(model, tmp_path):
     """A valid .wfm with fewer vertices than the iBUG table names: an error naming the file."""
     import numpy as np
 
-    from candidefit.model.wfm.candide import CandideModel
-    from candidefit.model.wfm.wfm import write_wfm
+    from candidefit.model.candide import CandideModel
+    from candidefit.model.wfm import write_wfm
 
     n = 100
     small = CandideModel(model.vertices[:n], model.triangles[np.all(model.triangles < n, axis=1)],
@@ -164,7 +164,7 @@ def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(mod
 
 
 def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
-    from candidefit.evaluation.protocol.protocol import usable_cpus
+    from candidefit.evaluation.protocol import usable_cpus
 
     res = run("evaluate", "--jobs", "100", "--trials", "1", "--no-sweeps", "--variants", "A6-WP",
               "--json", "--model", model_path)

@@ -15,8 +15,8 @@ import typer
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import candidefit.model.wfm.lookup
-from candidefit.cli.app.app import app, main
+import candidefit.model.lookup
+from candidefit.cli.app import app, main
 from candidefit.errors import InputError
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
@@ -61,7 +61,7 @@ def cheap_models(model, monkeypatch, tmp_path):
             return model
         raise InputError("fit commands are not run by this test")
 
-    monkeypatch.setattr(candidefit.model.wfm.lookup, "load_model", load_model)
+    monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)
     monkeypatch.chdir(tmp_path)  # output folders land in the temporary folder
     return state
 

@@ -8,9 +8,9 @@ import warnings
 import numpy as np
 import pytest
 
-import candidefit.model.wfm.lookup
-from candidefit.cli.app.app import main
-from candidefit.cli.app.common import stderr_line
+import candidefit.model.lookup
+from candidefit.cli.app import main
+from candidefit.cli.common import stderr_line
 from candidefit.errors import InputError
 
 
@@ -20,7 +20,7 @@ def test_numpy_warnings_then_an_error_give_exactly_one_line(monkeypatch, capsys)
         warnings.warn("a library's opinion", UserWarning)
         raise InputError("broken model", "m.wfm", 3)
 
-    monkeypatch.setattr(candidefit.model.wfm.lookup, "load_model", load_model)
+    monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)
     monkeypatch.setattr("sys.warnoptions", [])
     with warnings.catch_warnings(record=True) as shown:
         warnings.simplefilter("always")                      # everything would be shown
@@ -35,7 +35,7 @@ def test_explicit_python_warning_options_are_respected(monkeypatch, capsys):
         warnings.warn("shown on request", UserWarning)
         raise InputError("x")
 
-    monkeypatch.setattr(candidefit.model.wfm.lookup, "load_model", load_model)
+    monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)
     monkeypatch.setattr("sys.warnoptions", ["default"])
     with pytest.warns(UserWarning, match="shown on request"):  # not silenced
         assert main(["info"]) == 2
@@ -58,7 +58,7 @@ def test_keyboard_interrupt_is_status_130(monkeypatch, capsys):
     def load_model(path=None):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(candidefit.model.wfm.lookup, "load_model", load_model)
+    monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)
     assert main(["info"]) == 130
     assert capsys.readouterr().err == "candidefit: interrupted\n"
 

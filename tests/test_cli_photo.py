@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 cv2 = pytest.importorskip("cv2")
 pytest.importorskip("dlib")
 
-from candidefit.cli.app.common import cli_message  # noqa: E402
-from candidefit.cli.app.photo import demo, find_demo_images, fit, track  # noqa: E402
+from candidefit.cli.common import cli_message  # noqa: E402
+from candidefit.cli.photo import demo, find_demo_images, fit, track  # noqa: E402
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
 from candidefit.photo.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402

@@ -9,8 +9,8 @@ import math
 import pytest
 
 import candidefit.photo.pipeline
-from candidefit.cli.app.app import main
-from candidefit.cli.app.common import FLAG_NAMES, cli_message
+from candidefit.cli.app import main
+from candidefit.cli.common import FLAG_NAMES, cli_message
 from candidefit.errors import InputError
 from candidefit.fit.result import FitResult
 from candidefit.photo.pipeline import ExponentialSmoother, fit_image
@@ -192,7 +192,7 @@ def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
     """A face without head pose prints no yaw/pitch/roll (issue 8: say why, don't print nan)."""
     import dataclasses
 
-    from candidefit.cli.app.photo import _face_line
+    from candidefit.cli.photo import _face_line
 
     fit = fit_image(None, landmarks=shared_dir / "images" / "image_0010.pts", image_size=(1280, 1024))
     face = fit.faces[0]

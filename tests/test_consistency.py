@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from candidefit.evaluation.protocol.consistency import (
+from candidefit.evaluation.consistency import (
     FitParams,
     _swap_sides,
     head_pose,

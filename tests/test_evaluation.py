@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from candidefit.cli.app.evaluate import evaluate
+from candidefit.cli.evaluate import evaluate
 from candidefit.errors import FitError, InputError
-from candidefit.evaluation.protocol.protocol import (
+from candidefit.evaluation.protocol import (
     VARIANTS,
     EvaluationConfig,
     FitConfig,
@@ -25,7 +25,7 @@ from candidefit.evaluation.protocol.protocol import (
     run_evaluation,
     summarise,
 )
-from candidefit.evaluation.protocol.report import write_report
+from candidefit.evaluation.report import write_report
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.alignment import similarity_align
 
@@ -67,7 +67,7 @@ def test_noise_free_faces_fit_nearly_exactly_by_dlt_s(model):
     iterations on these faces, against a noise floor of 2 px² at 1 px noise."""
     from functools import partial
 
-    from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+    from candidefit.evaluation.synthetic import SyntheticConfig, generate_faces
     from candidefit.fit.fitting import fit_landmarks
     from candidefit.fit.schemes import get_scheme
 
@@ -150,7 +150,7 @@ def test_jaw_option_chooses_the_synthetic_protocol(capsys):
     (["--jaw", "chin"], "jaw"),
 ])
 def test_bad_options_refused_with_one_line(args, option, capsys):
-    from candidefit.cli.app.app import main
+    from candidefit.cli.app import main
 
     assert main(["evaluate", *args]) == 2
     err = capsys.readouterr().err
@@ -175,7 +175,7 @@ def test_bad_options_refused_with_one_line(args, option, capsys):
 def test_library_errors_name_the_argument_and_the_cli_the_flag(kw, param, flag):
     """EvaluationConfig speaks Python (the argument's name, no command-line flag); the command
     line's message (cli_message) names the flag instead."""
-    from candidefit.cli.app.common import cli_message
+    from candidefit.cli.common import cli_message
 
     with pytest.raises(InputError) as exc:
         EvaluationConfig(**kw).validated()
@@ -205,7 +205,7 @@ def test_failing_fits_are_counted_not_dropped(model):
         from candidefit.fit.fitting import fit_landmarks
         return fit_landmarks(landmarks, scheme, model, **kw)
 
-    from candidefit.evaluation.protocol.synthetic import generate_faces
+    from candidefit.evaluation.synthetic import generate_faces
 
     faces = generate_faces(model, scheme, 2, seed=0)
     configs = [FitConfig.make(v, 10.0, 0.3, 1.0) for v in ("A6-WP", "DLT-S-lambda")]
@@ -304,7 +304,7 @@ def _folder_with_bad_images(shared_dir, tmp_path):
 
 
 def test_unreadable_images_are_skipped_with_one_line_each(model, shared_dir, tmp_path, detector):
-    from candidefit.evaluation.protocol.protocol import real_faces
+    from candidefit.evaluation.protocol import real_faces
 
     folder = _folder_with_bad_images(shared_dir, tmp_path)
     warned = []
@@ -338,7 +338,7 @@ def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
 
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
     import candidefit.photo.detect as detect
-    from candidefit.evaluation.protocol.protocol import real_faces
+    from candidefit.evaluation.protocol import real_faces
 
     def unavailable(*a, **k):
         raise InputError(f"landmark detection needs dlib (No module named 'dlib'): {detect.INSTALL_HINT}")
@@ -351,13 +351,13 @@ def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkey
 
 
 def test_folder_without_any_face_is_refused(model, tmp_path):
-    from candidefit.evaluation.protocol.protocol import real_faces
+    from candidefit.evaluation.protocol import real_faces
 
     (tmp_path / "broken.jpg").write_bytes(b"garbage")
     with pytest.raises(InputError) as exc:
         real_faces(tmp_path, get_scheme("ibug68", model), None, warn=lambda m: None)
     assert exc.value.param == "images" and "--" not in str(exc.value) and "\n" not in str(exc.value)
-    from candidefit.cli.app.common import cli_message
+    from candidefit.cli.common import cli_message
 
     assert cli_message(exc.value).endswith(": --images: no image with a .pts annotation beside it and no detected face")
 
@@ -414,7 +414,7 @@ def test_a_dead_worker_is_one_error_not_a_traceback(model, monkeypatch):
     import multiprocessing
     import time
 
-    import candidefit.evaluation.protocol.protocol as ev
+    import candidefit.evaluation.protocol as ev
     from candidefit.errors import CandidefitError
 
     if multiprocessing.get_start_method() != "fork":

@@ -130,7 +130,7 @@ def test_cli_fit_prints_and_stores_the_detector_score(shared_dir, tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli.app.photo import fit
+    from candidefit.cli.photo import fit
 
     app = typer.Typer(pretty_exceptions_enable=False)
     app.command()(fit)

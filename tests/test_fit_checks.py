@@ -16,7 +16,7 @@ import pytest
 
 from candidefit import geometry as cams
 from candidefit.errors import FitError, InputError
-from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+from candidefit.evaluation.synthetic import SyntheticConfig, generate_faces
 from candidefit.fit import fitting, options
 from candidefit.fit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
 from candidefit.fit.fitting import fit_landmarks
@@ -331,7 +331,7 @@ def test_lambda_t_at_its_maximum_still_fits(model, f10):
 
 
 def test_input_error_param_maps_to_a_flag():
-    from candidefit.cli.app.common import cli_message
+    from candidefit.cli.common import cli_message
 
     e = InputError("lambda_t must be a number in [0, 1e+06], got -1.0", param="lambda_t")
     assert cli_message(e) == "--lambda must be a number in [0, 1e+06], got -1.0"

@@ -62,7 +62,7 @@ def clip(shared_dir, tmp_path_factory) -> Path:
 def warm(photos, clip, fast_detector, tmp_path_factory):
     """Run each command once in this process, so that the modules they import lazily (SciPy,
     trimesh, pyarrow, ...) are loaded before the children are forked."""
-    from candidefit.cli.app.app import main
+    from candidefit.cli.app import main
 
     d = tmp_path_factory.mktemp("warm")
     assert main(["fit", str(photos[0]), "-o", str(d), "--method", "A6-WP"]) == 0

@@ -27,7 +27,7 @@ from candidefit.io.landmarks import (
     read_landmarks,
     write_pts,
 )
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.lookup import load_model
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 IMAGES = SHARED / "images"
@@ -348,8 +348,8 @@ def test_format_pts_text():
 
 def _variant(model, path, n=None, triangles=None, n_units=None):
     """A valid model file that is not CANDIDE-3: fewer vertices, other triangles, fewer units."""
-    from candidefit.model.wfm.candide import CandideModel
-    from candidefit.model.wfm.wfm import read_wfm, write_wfm
+    from candidefit.model.candide import CandideModel
+    from candidefit.model.wfm import read_wfm, write_wfm
 
     n = model.n_vertices if n is None else n
     tri = model.triangles[np.all(model.triangles < n, axis=1)] if triangles is None else triangles

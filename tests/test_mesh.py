@@ -16,7 +16,7 @@ from candidefit.io.mesh import (
     read_mesh,
     to_trimesh,
 )
-from candidefit.model.wfm.candide import deform
+from candidefit.model.candide import deform
 
 UNUSED = [4, 35, 36, 37, 38, 39, 41, 42, 43]
 # worst coordinate error after a write/read round trip, for coordinates of size <= 3

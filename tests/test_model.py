@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import candidefit.model as cm
-import candidefit.model.wfm.lookup as lookup
-from candidefit.cli.app.app import main
+import candidefit.model.lookup as lookup
+from candidefit.cli.app import main
 from candidefit.errors import InputError
-from candidefit.model.wfm.candide import deform
-from candidefit.model.wfm.lookup import MODEL_ENV_VAR, find_model, install_model
-from candidefit.model.wfm.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
+from candidefit.model.candide import deform
+from candidefit.model.lookup import MODEL_ENV_VAR, find_model, install_model
+from candidefit.model.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
 
 UNUSED = [4, 35, 36, 37, 38, 39, 41, 42, 43]
 AUV_IDS = ["AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5", "AUV6", "AUV7", "AUV8", "AUV9", "AUV10"]

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from candidefit.errors import InputError
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.wfm import format_wfm, parse_wfm
+from candidefit.model.candide import CandideModel
+from candidefit.model.wfm import format_wfm, parse_wfm
 
 FUZZ = settings(max_examples=50, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

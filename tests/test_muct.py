@@ -239,7 +239,7 @@ def _small_file(tmp_path, extra_rows=()):
 
 
 def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
-    from candidefit.cli.app.app import app
+    from candidefit.cli.app import app
 
     _, by = _small_file(tmp_path)
     path, _ = _small_file(tmp_path, [["i004qa-mn", "0"] + by["i004qa-mn"][2:-1] + ["x"]])
@@ -276,7 +276,7 @@ def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
 
 def test_too_few_points_depends_on_the_variants(tmp_path, model):
     """A face with 5 paired points can be fitted by a weak-perspective variant, not by DLT."""
-    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
 
     path, by = _small_file(tmp_path)
     row = by["i004qa-mn"]
@@ -296,8 +296,8 @@ def test_too_few_points_depends_on_the_variants(tmp_path, model):
 
 
 def test_muct_options_are_checked(tmp_path):
-    from candidefit.cli.app.common import cli_message
-    from candidefit.evaluation.protocol.protocol import EvaluationConfig
+    from candidefit.cli.common import cli_message
+    from candidefit.evaluation.protocol import EvaluationConfig
 
     # the library names the Python argument; the command line's message names the flag
     with pytest.raises(InputError, match="^.*none.csv: muct: no such file$") as exc:
@@ -319,8 +319,8 @@ def test_muct_options_are_checked(tmp_path):
 
 def test_muct_report_files(tmp_path, model):
     pytest.importorskip("matplotlib")
-    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
-    from candidefit.evaluation.protocol.report import write_report
+    from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.report import write_report
 
     path, _ = _small_file(tmp_path)
     r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP", "DLT-S-lambda")), model)
@@ -337,7 +337,7 @@ def test_muct_report_files(tmp_path, model):
 def test_output_without_matplotlib_is_refused_before_the_run(tmp_path, monkeypatch):
     import importlib.util
 
-    from candidefit.cli.app.app import main
+    from candidefit.cli.app import main
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a))

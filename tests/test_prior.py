@@ -139,7 +139,7 @@ def test_measures_agree_with_functions(model, prior):
 
 @pytest.fixture(scope="module")
 def noisy_faces(model):
-    from candidefit.evaluation.protocol.synthetic import SyntheticConfig, generate_faces
+    from candidefit.evaluation.synthetic import SyntheticConfig, generate_faces
     from candidefit.fit.schemes import get_scheme
 
     scheme = get_scheme("ibug68", model)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from candidefit.evaluation.protocol.prior_study import (
+from candidefit.evaluation.prior_study import (
     StudyConfig,
     identity_icc,
     identity_spread,

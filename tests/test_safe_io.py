@@ -15,8 +15,8 @@ from candidefit.errors import InputError
 from candidefit.fit.schemes import read_scheme_csv
 from candidefit.io.landmarks import read_landmarks
 from candidefit.io.muct import read_muct
-from candidefit.model.wfm.lookup import install_model
-from candidefit.model.wfm.wfm import read_wfm
+from candidefit.model.lookup import install_model
+from candidefit.model.wfm import read_wfm
 from candidefit.util import files as safe_io
 from candidefit.util.files import (
     LANDMARK_MAX_BYTES,

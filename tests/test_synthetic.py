@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.evaluation.protocol.synthetic import (
+from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     fold_free_limits,
     generate_face,

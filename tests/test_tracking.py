@@ -256,7 +256,7 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli.app.photo import track
+    from candidefit.cli.photo import track
 
     app = typer.Typer(pretty_exceptions_enable=False)
     app.command()(track)

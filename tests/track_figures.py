@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import candidefit.photo.pipeline as pipeline  # noqa: E402
-from candidefit.model.wfm.lookup import load_model  # noqa: E402
+from candidefit.model.lookup import load_model  # noqa: E402
 from candidefit.photo.detect import DlibDetector  # noqa: E402
 from test_tracking import (  # noqa: E402
     MOTIONS,

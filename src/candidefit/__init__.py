@@ -22,12 +22,12 @@ from candidefit.errors import CandidefitError, FitError, InputError
 
 #: Public name -> the module that defines it.
 _EXPORTS = {
-    "CandideModel": "candidefit.model.wfm.candide",
-    "deform": "candidefit.model.wfm.candide",
-    "read_wfm": "candidefit.model.wfm.wfm",
-    "write_wfm": "candidefit.model.wfm.wfm",
-    "find_model": "candidefit.model.wfm.lookup",
-    "load_model": "candidefit.model.wfm.lookup",
+    "CandideModel": "candidefit.model.candide",
+    "deform": "candidefit.model.candide",
+    "read_wfm": "candidefit.model.wfm",
+    "write_wfm": "candidefit.model.wfm",
+    "find_model": "candidefit.model.lookup",
+    "load_model": "candidefit.model.lookup",
     "LandmarkScheme": "candidefit.fit.schemes",
     "get_scheme": "candidefit.fit.schemes",
     "FitOptions": "candidefit.fit.options",
@@ -53,9 +53,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from candidefit.fit.result import FitResult
     from candidefit.fit.schemes import LandmarkScheme, get_scheme
     from candidefit.io.landmarks import read_landmarks
-    from candidefit.model.wfm.candide import CandideModel, deform
-    from candidefit.model.wfm.lookup import find_model, load_model
-    from candidefit.model.wfm.wfm import read_wfm, write_wfm
+    from candidefit.model.candide import CandideModel, deform
+    from candidefit.model.lookup import find_model, load_model
+    from candidefit.model.wfm import read_wfm, write_wfm
 
 
 def __getattr__(name: str) -> Any:

@@ -2,6 +2,6 @@
 
 import sys
 
-from candidefit.cli.app.app import main
+from candidefit.cli.app import main
 
 sys.exit(main())

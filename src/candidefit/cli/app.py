@@ -18,7 +18,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.app.common import (
+from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     cli_message,
@@ -26,7 +26,7 @@ from candidefit.cli.app.common import (
     stderr_line,
     warning_line,
 )
-from candidefit.cli.app.common import print_json as _print_json
+from candidefit.cli.common import print_json as _print_json
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(
@@ -44,7 +44,7 @@ app.add_typer(model_app, name="model")
 @app.command()
 def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
     """Print a summary of the CANDIDE-3 model: sizes, unit names, where it was found."""
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
 
     m = load_model(model)
     summary = m.summary()
@@ -77,7 +77,7 @@ def subsets(
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
     from candidefit.fit.schemes import get_scheme
     from candidefit.fit.subsets import LAMBDA_C_DEFAULT, split_parameters
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
 
     lc = LAMBDA_C_DEFAULT if lambda_c is None else lambda_c
     if not 0.0 < lc <= 1.0:
@@ -125,9 +125,9 @@ def bench(
     json_out: bool = JsonOpt,
 ):
     """Median time per fit of every method on a fixed, seeded set of synthetic faces (one thread)."""
-    from candidefit.evaluation.protocol.bench import run_benchmark, run_eos_benchmark
+    from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
     from candidefit.fit.options import get_method
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
 
     methods = [get_method(m_).name for m_ in method] if method else None
     m = load_model(model)
@@ -158,8 +158,8 @@ def bench(
 
 
 def _register_commands() -> None:
-    from candidefit.cli.app.evaluate import evaluate
-    from candidefit.cli.app.photo import demo, fit, track
+    from candidefit.cli.evaluate import evaluate
+    from candidefit.cli.photo import demo, fit, track
 
     app.command()(fit)
     app.command()(track)
@@ -174,7 +174,7 @@ _register_commands()
 def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, readable=True,
                                               help="The .wfm file to validate and install.")):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory."""
-    from candidefit.model.wfm.lookup import install_model
+    from candidefit.model.lookup import install_model
 
     dest = install_model(file)
     typer.echo(f"installed {file} -> {dest}")
@@ -183,7 +183,7 @@ def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, 
 @model_app.command("path")
 def model_path(model: Path | None = ModelOpt):
     """Print where the model is found (and every place searched)."""
-    from candidefit.model.wfm.lookup import find_model, model_search_path
+    from candidefit.model.lookup import find_model, model_search_path
 
     for how, p in model_search_path(model):
         typer.echo(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")

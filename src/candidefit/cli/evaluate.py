@@ -22,14 +22,14 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.app.common import warning_line
+from candidefit.cli.common import warning_line
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
 
 
 def _parse_variants(text: str | None):
-    from candidefit.evaluation.protocol.protocol import VARIANTS
+    from candidefit.evaluation.protocol import VARIANTS
 
     if text is None:
         return VARIANTS
@@ -48,7 +48,7 @@ def _command_line() -> str | None:
 def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> None:
     """``evaluate --prior-study``: run :func:`candidefit.evaluation.prior_study.run_prior_study`, print its
     table (or the JSON object), write its files with ``-o``."""
-    from candidefit.evaluation.protocol.prior_study import (
+    from candidefit.evaluation.prior_study import (
         run_prior_study,
         study_table,
         write_prior_study,
@@ -60,7 +60,7 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
         if not json_out:
             err.print(f"wrote {len(written)} files to {output}")
     if json_out:
-        from candidefit.cli.app.common import print_json
+        from candidefit.cli.common import print_json
         from candidefit.fit.result import _clean
 
         print_json(_clean(study))
@@ -70,7 +70,7 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
 
 def _capped_jobs(jobs: int) -> int:
     """``--jobs``, at most the number of usable CPUs (one warning line when capped)."""
-    from candidefit.evaluation.protocol.protocol import usable_cpus
+    from candidefit.evaluation.protocol import usable_cpus
 
     n = usable_cpus()
     if jobs > n:
@@ -137,10 +137,10 @@ def evaluate(
         TimeRemainingColumn,
     )
 
-    from candidefit.evaluation.protocol.protocol import EvaluationConfig, run_evaluation
-    from candidefit.evaluation.protocol.report import main_table, write_report
-    from candidefit.evaluation.protocol.synthetic import SyntheticConfig
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
+    from candidefit.evaluation.report import main_table, write_report
+    from candidefit.evaluation.synthetic import SyntheticConfig
+    from candidefit.model.lookup import load_model
 
     config = None if prior_study else EvaluationConfig(
         data=data, trials=trials, seed=seed, noise_px=noise, landmarks=landmarks, lambda_t=lambda_t,
@@ -173,7 +173,7 @@ def evaluate(
             err.print(f"wrote {len(written)} files to {output}")
     s = result.summary
     if json_out:
-        from candidefit.cli.app.common import print_json
+        from candidefit.cli.common import print_json
         from candidefit.fit.result import _clean
 
         print_json(_clean(s))
@@ -217,7 +217,7 @@ def _table(title: str, headers: list, rows: list):
 
 def _print_muct(con, s: dict) -> None:
     """The MUCT tables: paper protocol beside the paper, all faces, per camera, targets."""
-    from candidefit.evaluation.protocol.report import muct_tables
+    from candidefit.evaluation.report import muct_tables
 
     for title, (headers, rows) in muct_tables(s).items():
         con.print(_table(title, headers, rows))

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.app.common import (
+from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     cli_message,
@@ -37,7 +37,7 @@ from candidefit.cli.app.common import (
     stderr_line,
     warning_line,
 )
-from candidefit.cli.app.common import print_json as _print_json
+from candidefit.cli.common import print_json as _print_json
 from candidefit.errors import CandidefitError, FitError, InputError
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
@@ -237,7 +237,7 @@ def fit(
     candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import (
         check_output_dir,
         fit_image,
@@ -336,7 +336,7 @@ def track(
     json_out: bool = JsonOpt,
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
     from candidefit.photo.detect import DlibDetector
     from candidefit.photo.pipeline import check_output_dir, output_names, track_video
     from candidefit.util.signals import Interrupted
@@ -425,7 +425,7 @@ def demo(
     json_out: bool = JsonOpt,
 ):
     """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
-    from candidefit.model.wfm.lookup import load_model
+    from candidefit.model.lookup import load_model
     from candidefit.photo.detect import DlibDetector
     from candidefit.photo.pipeline import check_output_dir, fit_image, write_outputs
 

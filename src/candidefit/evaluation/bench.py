@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from candidefit.evaluation.protocol.synthetic import generate_faces
+from candidefit.evaluation.synthetic import generate_faces
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
-from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.candide import CandideModel
 
 __all__ = ["benchmark_faces", "run_benchmark", "run_eos_benchmark"]
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from candidefit.evaluation.protocol.consistency import (
+from candidefit.evaluation.consistency import (
     FitParams,
     identity_consistency,
     mirror_consistency,
@@ -215,8 +215,8 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
         consistency keys ``identity_icc``, ``rig_yaw_sd_deg``, ``mirror_yaw_deg_median``, ...),
         ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
     """
-    from candidefit.evaluation.protocol.protocol import estimable_counts
-    from candidefit.evaluation.protocol.synthetic import max_displacement
+    from candidefit.evaluation.protocol import estimable_counts
+    from candidefit.evaluation.synthetic import max_displacement
 
     variants = list(config.variants)
     block = _block(records, variants)

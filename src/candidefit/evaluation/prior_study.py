@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.protocol.synthetic import (
+from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     face_seeds,
     generate_face,
@@ -54,8 +54,8 @@ from candidefit.evaluation.protocol.synthetic import (
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.result import _clean
 from candidefit.fit.schemes import get_scheme, muct68
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
 from candidefit.util.atomic import atomic_write_text
 
 __all__ = [

@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.protocol.synthetic import (
+from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     face_seeds,
     generate_face,
@@ -70,8 +70,8 @@ from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
 from candidefit.util.workers import run_in_workers, usable_cpus
 
 __all__ = [
@@ -352,7 +352,7 @@ class FitRecord:
 
 def _params_of(res) -> dict:
     """Pose (degrees) and parameters of a fit, NaN for the units it did not estimate."""
-    from candidefit.evaluation.protocol.consistency import head_pose
+    from candidefit.evaluation.consistency import head_pose
 
     yaw, pitch, roll = head_pose(res)
     shape = np.full(res.shape.size, np.nan)
@@ -644,7 +644,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                     progress(len(results), total)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
-        from candidefit.evaluation.protocol.muct import summarise_muct
+        from candidefit.evaluation.muct import summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
     else:
@@ -653,7 +653,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     wall = time.perf_counter() - t0
     summary["wall_time_s"] = wall
     if muct_info is not None:
-        from candidefit.evaluation.protocol.muct import add_targets
+        from candidefit.evaluation.muct import add_targets
 
         # the machine may be shared: the CPU time of this process and its workers, and the load
         summary["cpu_time_s"] = _cpu_seconds() - cpu0

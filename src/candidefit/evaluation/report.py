@@ -147,7 +147,7 @@ def _save(fig, path: Path) -> Path:
 
 def _main_records(records, summary):
     """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
-    from candidefit.evaluation.protocol.protocol import FitConfig
+    from candidefit.evaluation.protocol import FitConfig
 
     noise = summary["noise_px"]
     out = {}
@@ -297,7 +297,7 @@ def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
     from dataclasses import fields
 
-    from candidefit.evaluation.protocol.protocol import FitRecord
+    from candidefit.evaluation.protocol import FitRecord
 
     names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
     buf = io.StringIO()

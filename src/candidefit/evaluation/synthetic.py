@@ -48,7 +48,7 @@ from candidefit import geometry as cams
 from candidefit.errors import InputError
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
-from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.candide import CandideModel
 
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")

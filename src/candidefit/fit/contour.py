@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.candide import CandideModel
 
 if TYPE_CHECKING:
     from candidefit.fit.setup import FitSetup

@@ -45,8 +45,8 @@ from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.solver import _Solver
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
 
 __all__ = [
     "fit_landmarks",

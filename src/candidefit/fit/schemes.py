@@ -424,7 +424,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
     path = Path(path)
     text, _ = _read_text(path, "scheme")
     if model is None:
-        from candidefit.model.wfm.lookup import load_model
+        from candidefit.model.lookup import load_model
 
         model = load_model()
     n_vertices = model.n_vertices
@@ -545,7 +545,7 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
         return muct68()
     if key in ("all", "all_vertices", "vertices"):
         if model is None:
-            from candidefit.model.wfm.lookup import load_model
+            from candidefit.model.lookup import load_model
 
             model = load_model()
         return all_vertices(model)

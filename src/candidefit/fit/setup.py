@@ -12,7 +12,7 @@ from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.fit.subsets import SubsetSplit, split_parameters
-from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.candide import CandideModel
 
 __all__ = [
     "FitSetup",

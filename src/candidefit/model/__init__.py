@@ -1,13 +1,13 @@
 """The CANDIDE-3 model: its data and deformation ``v̂ = v̄ + S·s + A·a`` (Eq. 1), the ``.wfm``
 file format, and where the model file is found and installed.
 
-Modules: :mod:`~candidefit.model.wfm.candide` (:class:`CandideModel`, :func:`deform`),
-:mod:`~candidefit.model.wfm.wfm` (read/parse/format/write ``.wfm``), :mod:`~candidefit.model.wfm.lookup`
+Modules: :mod:`~candidefit.model.candide` (:class:`CandideModel`, :func:`deform`),
+:mod:`~candidefit.model.wfm` (read/parse/format/write ``.wfm``), :mod:`~candidefit.model.lookup`
 (:func:`find_model`, :func:`load_model`, :func:`install_model`).
 """
 
-from candidefit.model.wfm.candide import CandideModel, deform
-from candidefit.model.wfm.lookup import (
+from candidefit.model.candide import CandideModel, deform
+from candidefit.model.lookup import (
                                      MODEL_ENV_VAR,
                                      find_model,
                                      install_model,
@@ -15,7 +15,7 @@ from candidefit.model.wfm.lookup import (
                                      model_search_path,
                                      user_model_path,
 )
-from candidefit.model.wfm.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
+from candidefit.model.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
 
 __all__ = [
     "CandideModel", "deform", "read_wfm", "parse_wfm", "write_wfm", "format_wfm",

@@ -7,8 +7,8 @@ import os
 from pathlib import Path
 
 from candidefit.errors import InputError
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.wfm import _read_bytes, parse_wfm, read_wfm
+from candidefit.model.candide import CandideModel
+from candidefit.model.wfm import _read_bytes, parse_wfm, read_wfm
 
 __all__ = [
     "find_model",

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.model.wfm.candide import CandideModel
+from candidefit.model.candide import CandideModel
 
 __all__ = [
     "read_wfm",

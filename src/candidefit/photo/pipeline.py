@@ -37,8 +37,8 @@ from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitResult, _clean
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
-from candidefit.model.wfm.candide import CandideModel
-from candidefit.model.wfm.lookup import load_model
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
 from candidefit.util.atomic import (
     TMP_PREFIX,
     atomic_path,
