@@ -216,7 +216,7 @@ def test_real_process_sigint_track(clip, tmp_path):
     import sys
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli.app", "track", str(clip), "-o", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli", "track", str(clip), "-o", str(out),
                              "--method", "A6-WP", "--camera", "weak", "--upsample", "0", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
@@ -245,7 +245,7 @@ def test_real_process_sigterm_fit(photos, tmp_path):
     import sys
 
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli.app", "fit", *map(str, photos * 3), "-o", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "candidefit.cli", "fit", *map(str, photos * 3), "-o", str(out),
                              "--method", "A6-WP", "--upsample", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
