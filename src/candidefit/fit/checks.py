@@ -140,35 +140,11 @@ def _finite_values(camera, *arrays) -> bool:
     return bool(np.all(np.isfinite(P)) and all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays))
 
 
-def _camera_checks(camera, X: np.ndarray, f: np.ndarray, image_size) -> list[FitWarning]:
-    """Feature points at or behind the camera; a pinhole focal length out of range or at its bound."""
-    from candidefit.geometry.cameras import PinholeCamera, ProjectiveCamera
-
-    out = []
-    depth = None
-    if isinstance(camera, ProjectiveCamera):
-        depth = np.column_stack([X, np.ones(len(X))]) @ camera.P[2]
-    elif isinstance(camera, PinholeCamera):
-        depth = camera.depth(X)
-    if isinstance(camera, ProjectiveCamera):
-        # P and −P are the same camera, and the DLT may mirror depth: only a sign change across
-        # the points (the principal plane cutting through the face) is degenerate
-        n_neg = int(np.count_nonzero(depth <= 0))
-        if 0 < n_neg < len(X) or not np.all(depth != 0):
-            out.append(FitWarning("camera_degenerate", f"the camera's principal plane cuts through the face: "
-                                  f"{min(n_neg, len(X) - n_neg)} of {len(X)} fitted model points lie on its "
-                                  "other side (their projections pass through infinity)"))
-    elif depth is not None and np.any(depth <= 0):
-        out.append(FitWarning("camera_degenerate", f"{int(np.count_nonzero(depth <= 0))} of {len(X)} "
-                              "fitted model points are at or behind the camera"))
-    if isinstance(camera, PinholeCamera) and camera.estimate_focal:
-        lo, hi = focal_bounds(image_size, f)
-        fl = camera.focal_length
-        if not (lo * (1 + 1e-6) < fl < hi * (1 - 1e-6)):
-            out.append(FitWarning("camera_degenerate", f"the estimated focal length {fl:.4g} px reached "
-                                  f"the plausible range's bound [{lo:.4g}, {hi:.4g}] px: the feature points do "
-                                  "not determine it (give focal_length)"))
-    return out
+def _camera_checks(camera, X: np.ndarray, image_size) -> list[FitWarning]:
+    """The camera's own degeneracy messages (:meth:`Camera.degeneracy
+    <candidefit.geometry.cameras.Camera.degeneracy>`: points at or behind it, a principal plane
+    through the face, a focal length at its bound) as ``camera_degenerate`` warnings."""
+    return [FitWarning("camera_degenerate", m) for m in camera.degeneracy(X, image_size)]
 
 
 def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: float, p: np.ndarray,
@@ -221,7 +197,7 @@ def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: floa
         out.append(FitWarning("large_reprojection_error", f"RMS reprojection error {rmse:.3g} px is "
                               f"{rmse / rho:.0%} of the feature points' RMS radius {rho:.3g} px "
                               f"(limit {MAX_RMSE_RATIO:.0%}): the model does not explain these points"))
-    out += _camera_checks(camera, X, f, image_size)
+    out += _camera_checks(camera, X, image_size)
     return out, converged
 
 

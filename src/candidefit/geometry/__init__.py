@@ -9,10 +9,12 @@ Modules: :mod:`~candidefit.geometry.rotations` (axis-angle, Euler head pose),
 
 from candidefit.geometry.alignment import similarity_align
 from candidefit.geometry.cameras import (
+                                         CAMERAS,
                                          Camera,
                                          PinholeCamera,
                                          ProjectiveCamera,
                                          WeakPerspectiveCamera,
+                                         camera_class,
                                          camera_from_dict,
                                          decompose_projective,
                                          projective_to_pinhole,
@@ -32,12 +34,14 @@ from candidefit.geometry.rotations import (
                                          rotation_from_euler,
                                          rotation_matrix,
                                          rotation_matrix_jacobian,
+                                         skew,
 )
 
 __all__ = [
-    "R_FRONTAL", "rotation_matrix", "rotation_matrix_jacobian", "axis_angle_from_matrix", "euler_from_rotation",
+    "R_FRONTAL", "skew", "rotation_matrix", "rotation_matrix_jacobian", "axis_angle_from_matrix", "euler_from_rotation",
     "rotation_from_euler", "euler_from_axis_angle", "axis_angle_from_euler",
-    "Camera", "WeakPerspectiveCamera", "PinholeCamera", "ProjectiveCamera", "camera_from_dict",
+    "Camera", "WeakPerspectiveCamera", "PinholeCamera", "ProjectiveCamera", "CAMERAS", "camera_class",
+    "camera_from_dict",
     "decompose_projective", "projective_to_pinhole", "reprojection_rmse",
     "estimate_projective_dlt", "estimate_weak_perspective", "estimate_pinhole",
     "similarity_align",

@@ -3,6 +3,10 @@
 The three cameras share one interface (:class:`Camera`): ``project``, ``matrix`` (3 x 4),
 ``params`` / ``with_params`` / ``n_params``, analytic ``jacobian_params`` and
 ``jacobian_points``, and JSON-able ``pose_dict`` / ``to_dict`` (inverse: :func:`camera_from_dict`).
+Each camera also does its own part of a fit: ``estimate`` (from 3D-2D correspondences),
+``bounds`` / ``stepped`` (the solver's parameter update), ``residuals``, ``reestimated`` (the
+camera step of the alternation), ``to_camera_coordinates``, ``pose_camera`` and ``degeneracy``.
+The cameras are registered by their ``kind`` in :data:`CAMERAS` (:func:`camera_class`).
 The estimators follow Hartley & Zisserman, *Multiple View Geometry* (2nd ed., "H&Z") and the
 ``fitting`` namespace of the eos library.
 
@@ -41,7 +45,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 import scipy.linalg
@@ -60,6 +64,8 @@ __all__ = [
     "WeakPerspectiveCamera",
     "PinholeCamera",
     "ProjectiveCamera",
+    "CAMERAS",
+    "camera_class",
     "decompose_projective",
     "projective_to_pinhole",
     "reprojection_rmse",
@@ -114,6 +120,58 @@ def _check_params(p: Any, n: int, cls: str) -> np.ndarray:
     return p
 
 
+def _unchecked(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` with ``fields`` set as given, without
+    ``__post_init__`` (the caller guarantees valid, read-only values)."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
+def _step(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``a + d`` as a new read-only array."""
+    out = a + d
+    out.setflags(write=False)
+    return out
+
+
+def _check_delta(delta: Any, n: int, cls: str) -> np.ndarray:
+    d = np.asarray(delta, dtype=float)
+    if d.shape != (n,):
+        raise InputError(f"{cls} step delta must have shape ({n},), got {d.shape}", param="delta")
+    return d
+
+
+def _step_error(cls: str, what: str) -> InputError:
+    return InputError(f"the {cls} step delta leaves the valid parameters: {what}", param="delta")
+
+
+def _focal_range(value: Any) -> tuple[float, float] | None:
+    """``focal_range`` as a pair of floats ``0 < lo < hi`` (or None)."""
+    if value is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(f"focal_range must be a pair (lo, hi) of numbers, got {value!r}",
+                         param="focal_range") from None
+    if not (0 < lo < hi and math.isfinite(hi)):
+        raise InputError(f"focal_range must satisfy 0 < lo < hi < inf, got {value!r}", param="focal_range")
+    return lo, hi
+
+
+def _image_centre(image_size: Any) -> tuple[float, float]:
+    """Centre ``((w-1)/2, (h-1)/2)`` of a ``(width, height)`` image (pixel-centre coordinates)."""
+    try:
+        width, height = image_size
+    except (TypeError, ValueError):
+        raise InputError(f"image_size must be a pair (width, height), got {image_size!r}",
+                         param="image_size") from None
+    w, h = _positive(width, "width"), _positive(height, "height")
+    return (w - 1) / 2, (h - 1) / 2
+
+
 def _rotation_jacobian_points(R_jac: np.ndarray, X: np.ndarray) -> np.ndarray:
     """``d(R X)/d rvec`` for points X (..., N, 3) -> (..., N, 3, 3) (last axis: rvec)."""
     return np.einsum("abi,...nb->...nai", R_jac, X)
@@ -133,7 +191,16 @@ def _pose_entries(R: np.ndarray, rvec: np.ndarray) -> dict:
 @runtime_checkable
 class Camera(Protocol):
     """Interface shared by :class:`WeakPerspectiveCamera`, :class:`PinholeCamera` and
-    :class:`ProjectiveCamera`."""
+    :class:`ProjectiveCamera`.
+
+    Class attributes: ``kind`` (``"weak"``, ``"pinhole"``, ``"projective"``; the key of
+    :data:`CAMERAS`), ``model_name`` (the ``"model"`` entry of :meth:`to_dict`) and
+    ``min_points`` (the correspondences :meth:`estimate` needs at least).
+    """
+
+    kind: ClassVar[str]
+    model_name: ClassVar[str]
+    min_points: ClassVar[int]
 
     @property
     def matrix(self) -> np.ndarray: ...  # (3, 4)
@@ -141,13 +208,106 @@ class Camera(Protocol):
     def params(self) -> np.ndarray: ...
     @property
     def n_params(self) -> int: ...
-    def with_params(self, p: Any) -> Camera: ...
+    def with_params(self, p: Any) -> Self: ...
     def project(self, X: Any) -> np.ndarray: ...
     def jacobian_params(self, X: Any) -> np.ndarray: ...
     def jacobian_points(self, X: Any) -> np.ndarray: ...
     def linearize(self, X: Any) -> tuple: ...  # (x, jacobian_points, jacobian_params)
     def pose_dict(self) -> dict: ...
     def to_dict(self) -> dict: ...
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Self: ...  # inverse of to_dict
+    @classmethod
+    def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
+                 focal_length: float | None = None, principal_point: Any = None,
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self: ...
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]: ...  # (lower, upper) per parameter
+    def stepped(self, delta: Any) -> Self: ...  # params + delta within bounds; InputError if invalid
+    def residuals(self, X: Any, x: Any) -> np.ndarray: ...  # (project(X) - x).ravel()
+    def reestimated(self, X: Any, x: Any) -> Self: ...  # the camera step of the alternation
+    def to_camera_coordinates(self, X: Any) -> np.ndarray: ...  # (N, 3)
+    def pose_camera(self) -> PinholeCamera | None: ...  # the calibrated camera of the head pose
+    def degeneracy(self, X: Any, image_size: Any = None) -> list[str]: ...  # why implausible
+
+
+class _CameraBase:
+    """What the cameras share: :meth:`residuals`, the default :meth:`pose_camera` (none) and
+    :meth:`from_dict` by the class's own constructor arguments."""
+
+    def residuals(self, X: Any, x: Any) -> np.ndarray:
+        """Reprojection residuals ``project(X) - x`` (the landmark term of Eq. 10), flattened.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            Model points.
+        x : array_like, shape (N, 2)
+            Their image points, pixels.
+
+        Returns
+        -------
+        ndarray, shape (2 N,)
+            ``[u_1 - x_1, v_1 - y_1, u_2 - x_2, ...]`` (row-major, as :meth:`linearize`).
+        """
+        return (self.project(X) - np.asarray(x, dtype=float)).ravel()  # type: ignore[attr-defined]
+
+    def pose_camera(self) -> PinholeCamera | None:
+        """The calibrated camera whose pose is the head pose: None (only a pinhole camera is one).
+
+        Returns
+        -------
+        PinholeCamera or None
+        """
+        return None
+
+
+class _GaussNewtonStep:
+    """:meth:`reestimated` by damped Gauss-Newton steps (the cameras with a closed-form
+    parametrisation: weak perspective and pinhole)."""
+
+    #: Damped Gauss-Newton steps of one camera step.
+    _CAMERA_STEPS = 5
+
+    def reestimated(self, X: Any, x: Any) -> Self:
+        """The camera step of the paper's alternation: minimises the landmark term of Eq. 10
+        over the camera parameters for fixed model points, by up to 5 damped Gauss-Newton
+        (Levenberg-Marquardt) steps from this camera within :meth:`bounds`.
+
+        Each step solves ``(H + μ diag H) δ = -g`` (``H = JᵀJ``, ``g = Jᵀr``) and is taken only
+        if it lowers ``|r|²``; ``μ`` starts at 1e-3 and is divided (multiplied) by 10 after an
+        accepted (rejected) step. A step leaving the valid parameters ends the loop.
+
+        Parameters
+        ----------
+        X : ndarray, shape (N, 3)
+            The current model points.
+        x : ndarray, shape (N, 2)
+            Their image points, pixels.
+
+        Returns
+        -------
+        Camera
+            Of the same class; this camera when no step lowered the error.
+        """
+        x = np.asarray(x, dtype=float)
+        cam = self
+        mu = 1e-3
+        for _ in range(self._CAMERA_STEPS):
+            r = (cam.project(X) - x).ravel()  # type: ignore[attr-defined]
+            J = cam.jacobian_params(X).reshape(r.size, -1)  # type: ignore[attr-defined]
+            H, g = J.T @ J, J.T @ r
+            step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
+            try:
+                new = cam.stepped(step)  # type: ignore[attr-defined]
+            except InputError:
+                break
+            d = new.project(X) - x
+            if float(np.einsum("ij,ij->", d, d)) < float(r @ r):
+                cam, mu = new, mu * 0.1
+            else:
+                mu *= 10.0
+        return cam
 
 
 class _Rotated:
@@ -164,7 +324,7 @@ class _Rotated:
 
 
 @dataclass(frozen=True, eq=False)
-class WeakPerspectiveCamera(_Rotated):
+class WeakPerspectiveCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     """Scaled orthographic camera: ``x = scale * (R X)[:2] + t``.
 
     Parameters ``[rvec (3), scale, tx, ty]``. Since camera coordinates are OpenCV's (y down),
@@ -179,6 +339,10 @@ class WeakPerspectiveCamera(_Rotated):
     t : ndarray, shape (2,)
         Image translation in pixels.
     """
+
+    kind: ClassVar[str] = "weak"
+    model_name: ClassVar[str] = "weak_perspective"
+    min_points: ClassVar[int] = 4
 
     rvec: np.ndarray
     scale: float
@@ -211,6 +375,107 @@ class WeakPerspectiveCamera(_Rotated):
         """A camera with parameters ``p`` (as :attr:`params`)."""
         p = _check_params(p, 6, "WeakPerspectiveCamera")
         return WeakPerspectiveCamera(p[:3], p[3], p[4:6])
+
+    @classmethod
+    def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
+                 focal_length: float | None = None, principal_point: Any = None,
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
+        """Closed-form camera from correspondences (H&Z Algorithm 7.2, nearest scaled rotation):
+        :func:`~candidefit.geometry.estimation.estimate_weak_perspective`.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            3D points, N >= :attr:`min_points` (4), not coplanar.
+        x : array_like, shape (N, 2)
+            Their pixel positions.
+        weights : array_like, shape (N,), optional
+            Non-negative weights of the squared residuals.
+        image_size, focal_length, principal_point, focal_range, validate
+            Ignored (the weak-perspective camera has no intrinsics; the input is always checked).
+
+        Returns
+        -------
+        WeakPerspectiveCamera
+
+        Raises
+        ------
+        InputError
+            Too few points, NaN/inf, coplanar 3D points or collinear image points.
+        """
+        from candidefit.geometry.estimation import estimate_weak_perspective
+
+        return estimate_weak_perspective(X, x, weights)  # type: ignore[return-value]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bound of each parameter: the scale must exceed 0 (open bound).
+
+        Returns
+        -------
+        lower, upper : ndarray, shape (6,)
+        """
+        lower = np.full(6, -np.inf)
+        lower[3] = 0.0
+        return lower, np.full(6, np.inf)
+
+    def stepped(self, delta: Any) -> Self:
+        """The camera with parameters ``params + delta`` (the solver's update), unvalidated
+        apart from the valid set (finite parameters, scale > 0).
+
+        Parameters
+        ----------
+        delta : array_like, shape (6,)
+            Change of ``[rvec, scale, tx, ty]``.
+
+        Returns
+        -------
+        WeakPerspectiveCamera
+
+        Raises
+        ------
+        InputError
+            If the result's scale is not positive or a parameter is not finite.
+        """
+        d = _check_delta(delta, 6, "WeakPerspectiveCamera")
+        s = self.scale + float(d[3])
+        rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[4:6])
+        if not (s > 0 and math.isfinite(s) and np.isfinite(rvec).all() and np.isfinite(t).all()):
+            raise _step_error("WeakPerspectiveCamera", "the scale must stay positive and every parameter finite")
+        return _unchecked(type(self), rvec=rvec, scale=s, t=t)
+
+    def to_camera_coordinates(self, X: Any) -> np.ndarray:
+        """Points in camera coordinates (OpenCV axes), model units: ``R X + [t / s, 0]``
+        (the image translation scaled back to model units; the depth is relative).
+
+        Parameters
+        ----------
+        X : array_like, shape (..., N, 3)
+
+        Returns
+        -------
+        ndarray, shape (..., N, 3)
+        """
+        Xc = _points(X) @ self.R.T
+        Xc[..., :2] += self.t / self.scale
+        return Xc
+
+    def degeneracy(self, X: Any, image_size: Any = None) -> list[str]:
+        """Why the camera is implausible for the points: a weak-perspective camera with a
+        positive scale never is.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+        image_size : (int, int), optional
+            Ignored.
+
+        Returns
+        -------
+        list of str
+            Empty.
+        """
+        _points(X)
+        return []
 
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2): ``x = s (R X)_{xy} + t``."""
@@ -248,9 +513,28 @@ class WeakPerspectiveCamera(_Rotated):
         """JSON-able description; :func:`camera_from_dict` inverts it."""
         return self.pose_dict()
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Self:
+        """The camera of a :meth:`to_dict` output (keys ``rvec``, ``scale``, ``translation``).
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        WeakPerspectiveCamera
+
+        Raises
+        ------
+        KeyError, InputError
+            A missing key or bad value (:func:`camera_from_dict` turns both into InputError).
+        """
+        return cls(d["rvec"], d["scale"], d["translation"])
+
 
 @dataclass(frozen=True, eq=False)
-class PinholeCamera(_Rotated):
+class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     """Pinhole camera: ``x = f (R X + t)_{xy} / (R X + t)_z + c`` (square pixels, no skew).
 
     Parameters are ``[rvec (3), t (3)]``, plus ``focal_length`` as 7th entry when
@@ -269,6 +553,9 @@ class PinholeCamera(_Rotated):
         In pixels.
     estimate_focal : bool
         Whether :attr:`params` includes the focal length.
+    focal_range : (float, float) or None
+        Bounds (pixels, ``0 < lo < hi``) of an estimated focal length, kept by
+        :meth:`with_params` and :meth:`stepped` (:meth:`bounds`); None: only ``f > 0``.
 
     Notes
     -----
@@ -276,11 +563,16 @@ class PinholeCamera(_Rotated):
     use :meth:`depth` to check.
     """
 
+    kind: ClassVar[str] = "pinhole"
+    model_name: ClassVar[str] = "pinhole"
+    min_points: ClassVar[int] = 4  # 6 when the focal length is estimated
+
     rvec: np.ndarray
     t: np.ndarray
     focal_length: float
     principal_point: np.ndarray
     estimate_focal: bool = False
+    focal_range: tuple[float, float] | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "rvec", _frozen_array(self.rvec, (3,), "rvec"))
@@ -289,14 +581,15 @@ class PinholeCamera(_Rotated):
         object.__setattr__(self, "principal_point",
                            _frozen_array(self.principal_point, (2,), "principal_point"))
         object.__setattr__(self, "estimate_focal", bool(self.estimate_focal))
+        object.__setattr__(self, "focal_range", _focal_range(self.focal_range))
 
     @classmethod
     def for_image(cls, rvec: Any, t: Any, focal_length: float, width: int, height: int,
-                  estimate_focal: bool = False) -> PinholeCamera:
+                  estimate_focal: bool = False,
+                  focal_range: tuple[float, float] | None = None) -> PinholeCamera:
         """Camera for a ``width`` x ``height`` image with the principal point at its centre,
         ``((width - 1) / 2, (height - 1) / 2)`` (0-based pixel-centre coordinates)."""
-        w, h = _positive(width, "width"), _positive(height, "height")
-        return cls(rvec, t, focal_length, [(w - 1) / 2, (h - 1) / 2], estimate_focal)
+        return cls(rvec, t, focal_length, _image_centre((width, height)), estimate_focal, focal_range)
 
     @property
     def K(self) -> np.ndarray:
@@ -328,7 +621,152 @@ class PinholeCamera(_Rotated):
         """A camera with parameters ``p`` (as :attr:`params`); other fields kept."""
         p = _check_params(p, self.n_params, "PinholeCamera")
         f = p[6] if self.estimate_focal else self.focal_length
-        return PinholeCamera(p[:3], p[3:6], f, self.principal_point, self.estimate_focal)
+        return PinholeCamera(p[:3], p[3:6], f, self.principal_point, self.estimate_focal, self.focal_range)
+
+    @classmethod
+    def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
+                 focal_length: float | None = None, principal_point: Any = None,
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
+        """Pose (and focal length) minimising the reprojection error:
+        :func:`~candidefit.geometry.estimation.estimate_pinhole`.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            3D points, N >= 4 (>= 6 when the focal length is estimated).
+        x : array_like, shape (N, 2)
+            Their pixel positions.
+        weights : array_like, shape (N,), optional
+            Non-negative weights of the squared residuals.
+        image_size : (int, int), optional
+            ``(width, height)``; its centre ``((w-1)/2, (h-1)/2)`` is the default principal point.
+        focal_length : float, optional
+            Known focal length (pixels); None estimates it.
+        principal_point : array_like, shape (2,), optional
+            Known principal point (pixels); default: the image centre.
+        focal_range : (float, float), optional
+            Bounds of an estimated focal length; kept by the returned camera.
+        validate
+            Ignored (the input is always checked).
+
+        Returns
+        -------
+        PinholeCamera
+            With ``estimate_focal`` (and ``focal_range``) set when the focal length was estimated.
+
+        Raises
+        ------
+        InputError
+            Neither ``principal_point`` nor ``image_size`` given (``param="image_size"``), too
+            few points, bad values or a degenerate configuration.
+        FitError
+            If no pose with all points in front of the camera is found.
+        """
+        from candidefit.geometry.estimation import estimate_pinhole
+
+        if principal_point is None:
+            if image_size is None:
+                raise InputError("the pinhole camera needs image_size (whose centre is the principal point) "
+                                 "or principal_point", param="image_size")
+            principal_point = _image_centre(image_size)
+        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights,  # type: ignore[return-value]
+                                focal_range=focal_range if focal_length is None else None)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bound of each parameter: an estimated focal length lies in
+        :attr:`focal_range` when set, else above 0 (open bound); the pose is free.
+
+        Returns
+        -------
+        lower, upper : ndarray, shape (6,) or (7,)
+        """
+        lower, upper = np.full(self.n_params, -np.inf), np.full(self.n_params, np.inf)
+        if self.estimate_focal:
+            lower[6], upper[6] = self.focal_range if self.focal_range is not None else (0.0, np.inf)
+        return lower, upper
+
+    def stepped(self, delta: Any) -> Self:
+        """The camera with parameters ``params + delta`` (the solver's update), an estimated
+        focal length clipped to :attr:`focal_range`; unvalidated apart from the valid set
+        (finite parameters, focal length > 0).
+
+        Parameters
+        ----------
+        delta : array_like, shape (n_params,)
+            Change of ``[rvec, t]`` (+ ``[focal_length]``).
+
+        Returns
+        -------
+        PinholeCamera
+
+        Raises
+        ------
+        InputError
+            If the focal length is not positive or a parameter is not finite.
+        """
+        d = _check_delta(delta, self.n_params, "PinholeCamera")
+        f = self.focal_length
+        if self.estimate_focal:
+            f += float(d[6])
+            if self.focal_range is not None:
+                f = min(max(f, self.focal_range[0]), self.focal_range[1])
+        rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[3:6])
+        if not (f > 0 and math.isfinite(f) and np.isfinite(rvec).all() and np.isfinite(t).all()):
+            raise _step_error("PinholeCamera", "the focal length must stay positive and every parameter finite")
+        return _unchecked(type(self), rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,
+                          estimate_focal=self.estimate_focal, focal_range=self.focal_range)
+
+    def to_camera_coordinates(self, X: Any) -> np.ndarray:
+        """Points in camera coordinates (OpenCV axes), model units: ``R X + t`` (H&Z Eq. 6.6).
+
+        Parameters
+        ----------
+        X : array_like, shape (..., N, 3)
+
+        Returns
+        -------
+        ndarray, shape (..., N, 3)
+        """
+        return _points(X) @ self.R.T + self.t
+
+    def pose_camera(self) -> PinholeCamera | None:
+        """The calibrated camera whose pose is the head pose: this camera.
+
+        Returns
+        -------
+        PinholeCamera
+        """
+        return self
+
+    def degeneracy(self, X: Any, image_size: Any = None) -> list[str]:
+        """Why the camera is implausible for the points (``camera_degenerate``): points at or
+        behind the camera, or an estimated focal length at (or outside) a bound of
+        :attr:`focal_range`.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            The fitted model points.
+        image_size : (int, int), optional
+            Ignored (the focal range is the camera's own).
+
+        Returns
+        -------
+        list of str
+            One message per problem; empty for a plausible camera.
+        """
+        X = _points(X)
+        out = []
+        n_behind = int(np.count_nonzero(self.depth(X) <= 0))
+        if n_behind:
+            out.append(f"{n_behind} of {len(X)} fitted model points are at or behind the camera")
+        if self.estimate_focal and self.focal_range is not None:
+            lo, hi = self.focal_range
+            fl = self.focal_length
+            if not (lo * (1 + 1e-6) < fl < hi * (1 - 1e-6)):
+                out.append(f"the estimated focal length {fl:.4g} px reached the plausible range's bound "
+                           f"[{lo:.4g}, {hi:.4g}] px: the feature points do not determine it (give focal_length)")
+        return out
 
     def depth(self, X: Any) -> np.ndarray:
         """Camera z of the points (..., N); positive means in front of the camera."""
@@ -391,17 +829,43 @@ class PinholeCamera(_Rotated):
         """JSON-able description; :func:`camera_from_dict` inverts it."""
         d = self.pose_dict()
         d["estimate_focal"] = self.estimate_focal
+        d["focal_range"] = None if self.focal_range is None else list(self.focal_range)
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Self:
+        """The camera of a :meth:`to_dict` output (keys ``rvec``, ``translation``,
+        ``focal_length``, ``principal_point``; optional ``estimate_focal``, ``focal_range``).
+
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        PinholeCamera
+
+        Raises
+        ------
+        KeyError, InputError
+            A missing key or bad value (:func:`camera_from_dict` turns both into InputError).
+        """
+        return cls(d["rvec"], d["translation"], d["focal_length"], d["principal_point"],
+                   bool(d.get("estimate_focal", False)), d.get("focal_range"))
 
 
 @dataclass(frozen=True, eq=False)
-class ProjectiveCamera:
+class ProjectiveCamera(_CameraBase):
     """General projective camera ``x ~ P [X; 1]`` (H&Z Eq. 6.11); parameters: P row-major.
 
     Attributes
     ----------
     P : ndarray, shape (3, 4)
     """
+
+    kind: ClassVar[str] = "projective"
+    model_name: ClassVar[str] = "projective"
+    min_points: ClassVar[int] = 6
 
     P: np.ndarray
 
@@ -429,13 +893,102 @@ class ProjectiveCamera:
 
     @classmethod
     def _trusted(cls, P: np.ndarray) -> ProjectiveCamera:
-        """Construct without validation, for solvers updating an already valid camera by a
-        small finite step (the caller checks the outcome's cost)."""
-        obj = object.__new__(cls)
+        """Construct without validation (no rank check). Superseded by :meth:`stepped` and
+        :meth:`reestimated`; kept while fit/solver.py still calls it."""
         P = np.array(P, dtype=float).reshape(3, 4)
         P.setflags(write=False)
-        object.__setattr__(obj, "P", P)
-        return obj
+        return _unchecked(cls, P=P)
+
+    @classmethod
+    def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
+                 focal_length: float | None = None, principal_point: Any = None,
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
+        """Camera matrix by the normalised DLT (H&Z Algorithm 7.1):
+        :func:`~candidefit.geometry.estimation.estimate_projective_dlt`.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            3D points, N >= :attr:`min_points` (6), not coplanar.
+        x : array_like, shape (N, 2)
+            Their pixel positions.
+        weights : array_like, shape (N,), optional
+            Non-negative weights of the squared algebraic residuals.
+        validate : bool
+            Check shapes, finiteness and degeneracy of the points first (default); an
+            iterative caller that has checked the configuration once passes False.
+        image_size, focal_length, principal_point, focal_range
+            Ignored (all eleven degrees of freedom are estimated).
+
+        Returns
+        -------
+        ProjectiveCamera
+
+        Raises
+        ------
+        InputError
+            Bad or degenerate correspondences (see the DLT), or a rank-deficient result.
+        """
+        from candidefit.geometry.estimation import estimate_projective_dlt
+
+        return cls(estimate_projective_dlt(X, x, weights, validate=validate))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bound of each parameter: none (P is defined up to scale).
+
+        Returns
+        -------
+        lower, upper : ndarray, shape (12,)
+        """
+        return np.full(12, -np.inf), np.full(12, np.inf)
+
+    def stepped(self, delta: Any) -> Self:
+        """The camera ``P + delta`` (row-major; the solver's update), without the rank check.
+
+        Parameters
+        ----------
+        delta : array_like, shape (12,)
+
+        Returns
+        -------
+        ProjectiveCamera
+
+        Raises
+        ------
+        InputError
+            If an entry of the result is not finite.
+        """
+        d = _check_delta(delta, 12, "ProjectiveCamera")
+        P = self.P + d.reshape(3, 4)
+        if not np.isfinite(P).all():
+            raise _step_error("ProjectiveCamera", "every entry of P must stay finite")
+        P.setflags(write=False)
+        return _unchecked(type(self), P=P)
+
+    def reestimated(self, X: Any, x: Any) -> Self:
+        """The camera step of the paper's alternation: the normalised DLT (H&Z Algorithm 7.1)
+        on the current model points, unvalidated (the caller checked the configuration once).
+
+        Parameters
+        ----------
+        X : ndarray, shape (N, 3)
+            The current model points.
+        x : ndarray, shape (N, 2)
+            Their image points, pixels.
+
+        Returns
+        -------
+        ProjectiveCamera
+            The DLT camera (not checked for rank), or this camera when the DLT fails.
+        """
+        from candidefit.geometry.estimation import estimate_projective_dlt
+
+        try:
+            P = estimate_projective_dlt(X, x, validate=False)
+        except InputError:
+            return self
+        P.setflags(write=False)
+        return _unchecked(type(self), P=P)
 
     def _homogeneous(self, X: np.ndarray):
         Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
@@ -507,8 +1060,105 @@ class ProjectiveCamera:
         """JSON-able description; :func:`camera_from_dict` inverts it."""
         return self.pose_dict()
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Self:
+        """The camera of a :meth:`to_dict` output (key ``matrix``).
 
-def camera_from_dict(d: Any) -> WeakPerspectiveCamera | PinholeCamera | ProjectiveCamera:
+        Parameters
+        ----------
+        d : dict
+
+        Returns
+        -------
+        ProjectiveCamera
+
+        Raises
+        ------
+        KeyError, InputError
+            A missing key or bad value (:func:`camera_from_dict` turns both into InputError).
+        """
+        return cls(d["matrix"])
+
+    def to_camera_coordinates(self, X: Any) -> np.ndarray:
+        """Points in the camera coordinates of the RQ decomposition ``P ~ K [R | t]``
+        (H&Z §6.2.4, :func:`decompose_projective`): ``R X + t``.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., N, 3)
+
+        Returns
+        -------
+        ndarray, shape (..., N, 3)
+
+        Raises
+        ------
+        InputError
+            For an affine camera (left 3 x 3 block singular): it has no camera centre.
+        """
+        X = _points(X)
+        _K, R, t = decompose_projective(self.P)
+        return X @ R.T + t
+
+    def degeneracy(self, X: Any, image_size: Any = None) -> list[str]:
+        """Why the camera is implausible for the points (``camera_degenerate``): its principal
+        plane ``P[2] · [X; 1] = 0`` cuts through them (or passes through one).
+
+        P and -P are the same camera and the DLT may mirror depth, so only a sign change of
+        ``P[2] · [X; 1]`` across the points is degenerate.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, 3)
+            The fitted model points.
+        image_size : (int, int), optional
+            Ignored.
+
+        Returns
+        -------
+        list of str
+            One message per problem; empty for a plausible camera.
+        """
+        X = _points(X)
+        depth = X @ self.P[2, :3] + self.P[2, 3]
+        n_neg = int(np.count_nonzero(depth <= 0))
+        if 0 < n_neg < len(X) or not np.all(depth != 0):
+            return [f"the camera's principal plane cuts through the face: {min(n_neg, len(X) - n_neg)} of "
+                    f"{len(X)} fitted model points lie on its other side (their projections pass through infinity)"]
+        return []
+
+
+#: The camera classes by their :attr:`Camera.kind`.
+CAMERAS: dict[str, type[Camera]] = {
+    cls.kind: cls for cls in (WeakPerspectiveCamera, PinholeCamera, ProjectiveCamera)
+}
+
+
+def camera_class(kind: Any) -> type[Camera]:
+    """The camera class of a kind (a key of :data:`CAMERAS`).
+
+    Parameters
+    ----------
+    kind : str
+        ``"weak"``, ``"pinhole"`` or ``"projective"``.
+
+    Returns
+    -------
+    type
+        A class implementing :class:`Camera`.
+
+    Raises
+    ------
+    InputError
+        For an unknown kind (``param="camera"``).
+    """
+    try:
+        return CAMERAS[kind]
+    except (KeyError, TypeError):
+        raise InputError(f"camera must be one of {', '.join(CAMERAS)}, got {kind!r}", param="camera") from None
+
+
+def camera_from_dict(d: Any) -> Camera:
     """Rebuild a camera from its :meth:`to_dict` output.
 
     Parameters
@@ -528,22 +1178,20 @@ def camera_from_dict(d: Any) -> WeakPerspectiveCamera | PinholeCamera | Projecti
     if not isinstance(d, dict):
         raise InputError(f"camera description must be a mapping, got {type(d).__name__}")
     model = d.get("model")
+    by_model = {cls.model_name: cls for cls in CAMERAS.values()}
     try:
-        if model == "weak_perspective":
-            return WeakPerspectiveCamera(d["rvec"], d["scale"], d["translation"])
-        if model == "pinhole":
-            return PinholeCamera(d["rvec"], d["translation"], d["focal_length"],
-                                 d["principal_point"], bool(d.get("estimate_focal", False)))
-        if model == "projective":
-            return ProjectiveCamera(d["matrix"])
+        cls = by_model[model]
+    except (KeyError, TypeError):
+        *others, last = by_model
+        raise InputError(f"unknown camera model {model!r} (expected {', '.join(others)} or {last})") from None
+    try:
+        return cls.from_dict(d)
+    except InputError:
+        raise
     except KeyError as e:
         raise InputError(f"camera description ({model}) lacks the key {e.args[0]!r}") from None
     except (TypeError, ValueError) as e:
-        if isinstance(e, InputError):
-            raise
         raise InputError(f"bad camera description ({model}): {e}") from None
-    raise InputError(f"unknown camera model {model!r} (expected weak_perspective, pinhole "
-                     "or projective)")
 
 
 def decompose_projective(P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ from candidefit.errors import FitError, InputError
 from candidefit.geometry.cameras import (
     PinholeCamera,
     WeakPerspectiveCamera,
+    _focal_range,
     _frozen_array,
     _positive,
     decompose_projective,
@@ -214,9 +215,9 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     return cam
 
 
-def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0, focal_range=None):
-    """Minimise the weighted reprojection error over ``cam.params`` (analytic Jacobian); an
-    estimated focal length stays inside ``focal_range`` (lo, hi) when given."""
+def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
+    """Minimise the weighted reprojection error over ``cam.params`` (analytic Jacobian) within
+    ``cam.bounds()`` (e.g. an estimated focal length inside the camera's ``focal_range``)."""
     sw = np.sqrt(w)[:, None, None]
 
     def fun(p):
@@ -225,18 +226,16 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0, focal_rang
     def jac(p):
         return (cam.with_params(p).jacobian_params(X) * sw).reshape(-1, cam.n_params)
 
-    # keep the scale / focal length positive during the iterations (bounded trust region)
+    # bounded trust region: an open bound at 0 (scale, focal length > 0) becomes 1e-6 of the
+    # start, and the start is moved strictly inside finite bounds
     p0 = cam.params
-    lower = np.full(cam.n_params, -np.inf)
-    upper = np.full(cam.n_params, np.inf)
-    if isinstance(cam, WeakPerspectiveCamera):
-        lower[3] = 1e-6 * p0[3]
-    elif isinstance(cam, PinholeCamera) and cam.estimate_focal:
-        lower[6] = 1e-6 * p0[6]
-        if focal_range is not None:
-            lower[6], upper[6] = focal_range
-            p0 = p0.copy()
-            p0[6] = min(max(p0[6], focal_range[0] * (1 + 1e-9)), focal_range[1] * (1 - 1e-9))
+    lower, upper = cam.bounds()
+    lower = np.where(lower == 0, 1e-6 * p0, lower)
+    lo_in, hi_in = lower.copy(), upper.copy()
+    fin_lo, fin_hi = np.isfinite(lower), np.isfinite(upper)
+    lo_in[fin_lo] += 1e-9 * np.abs(lower[fin_lo])
+    hi_in[fin_hi] -= 1e-9 * np.abs(upper[fin_hi])
+    p0 = np.minimum(np.maximum(p0, lo_in), hi_in)
     res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, upper), method="trf",
                                        loss=loss, f_scale=f_scale, x_scale="jac", ftol=1e-14,
                                        xtol=1e-14, gtol=1e-14, max_nfev=200)
@@ -277,12 +276,12 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         Passed to :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, pixels).
     focal_range : (float, float), optional
         Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
-        undetermined and it would run towards infinity.
+        undetermined and it would run towards infinity. Ignored for a known focal length.
 
     Returns
     -------
     PinholeCamera
-        With ``estimate_focal`` set when the focal length was estimated.
+        With ``estimate_focal`` and ``focal_range`` set when the focal length was estimated.
 
     Raises
     ------
@@ -293,6 +292,8 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     """
     what = "pinhole pose estimate"
     estimate_focal = focal_length is None
+    # the bounds of an estimated focal length; a known one has none
+    focal_range = _focal_range(focal_range) if estimate_focal else None
     X, x, w = _correspondences(X, x, weights, 6 if estimate_focal else 4, what)
     if principal_point is None:
         raise InputError(f"{what}: principal_point is required (e.g. the image centre)")
@@ -311,7 +312,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         if f_start is not None:
             C = -R.T @ t
             starts.append(PinholeCamera(axis_angle_from_matrix(R), -R @ C, f_start, c,
-                                        estimate_focal))
+                                        estimate_focal, focal_range))
     except InputError as e:
         dlt_error = e
     if f0 is None and not starts and focal_range is not None:
@@ -326,16 +327,16 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         tz = f_start / weak.scale
         t_xy = (weak.t - c) / weak.scale
         starts.append(PinholeCamera(weak.rvec, [t_xy[0], t_xy[1], tz], f_start, c,
-                                    estimate_focal))
+                                    estimate_focal, focal_range))
     if initial is not None:
         starts.append(PinholeCamera(initial.rvec, initial.t, initial.focal_length, c,
-                                    estimate_focal))
+                                    estimate_focal, focal_range))
     if not starts:
         raise dlt_error or InputError(f"{what}: no usable starting point")
 
     best, best_cost = None, math.inf
     for start in starts:
-        cam, cost = _refine(start, X, x, w, loss, f_scale, focal_range if estimate_focal else None)
+        cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):
             best, best_cost = cam, cost
     if best is None:

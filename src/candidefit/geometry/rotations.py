@@ -15,6 +15,7 @@ from candidefit.errors import InputError
 
 __all__ = [
     "R_FRONTAL",
+    "skew",
     "rotation_matrix",
     "rotation_matrix_jacobian",
     "axis_angle_from_matrix",
@@ -36,8 +37,18 @@ _SMALL_ANGLE = 1e-3  # below this |rvec| the Rodrigues coefficients use their Ta
 # --------------------------------------------------------------------------------------------
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]_x`` of vectors ``v`` (..., 3) -> (..., 3, 3)."""
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]_x`` (``[v]_x u = v × u``) of vectors ``v``.
+
+    Parameters
+    ----------
+    v : ndarray, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    v = np.asarray(v, dtype=float)
     S = np.zeros(v.shape + (3,))
     S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
     S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
@@ -45,7 +56,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
-_GENERATORS = _skew(np.eye(3))  # _GENERATORS[i] = [e_i]_x
+_GENERATORS = skew(np.eye(3))  # _GENERATORS[i] = [e_i]_x
 _GENERATORS.setflags(write=False)
 
 
@@ -142,7 +153,7 @@ def rotation_matrix_jacobian(rvec: Any) -> np.ndarray:
     B = np.where(small, 0.5 - th2 / 24 + th2**2 / 720, (1 - c) / ts**2)
     C = np.where(small, -1 / 3 + th2 / 30 - th2**2 / 840, (ts * c - s) / ts**3)
     D = np.where(small, -1 / 12 + th2 / 180 - th2**2 / 6720, (ts * s - 2 * (1 - c)) / ts**4)
-    K = _skew(r)  # (..., 3, 3)
+    K = skew(r)  # (..., 3, 3)
     K2 = K @ K
     E = np.broadcast_to(_GENERATORS, r.shape[:-1] + (3, 3, 3))  # E[..., i, :, :] = [e_i]_x
     Kb = K[..., None, :, :]  # (..., 1, 3, 3)
