@@ -12,10 +12,12 @@ from hypothesis import strategies as st
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import (
+    CAMERAS,
     Camera,
     PinholeCamera,
     ProjectiveCamera,
     WeakPerspectiveCamera,
+    camera_class,
     camera_from_dict,
     decompose_projective,
     projective_to_pinhole,
@@ -35,6 +37,7 @@ from candidefit.geometry.rotations import (
     rotation_from_euler,
     rotation_matrix,
     rotation_matrix_jacobian,
+    skew,
 )
 
 RNG = np.random.default_rng(20150518)
@@ -71,12 +74,14 @@ def cameras():
         WeakPerspectiveCamera(rvec, 120.0, [320.0, 240.0]),
         PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5]),
         PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5], estimate_focal=True),
+        PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5], estimate_focal=True,
+                      focal_range=(450.0, 1800.0)),
         ProjectiveCamera(PinholeCamera(rvec, [0.1, -0.2, 8.0], 900.0, [319.5, 239.5]).matrix
                          + RNG.normal(scale=1.0, size=(3, 4)) * [[1], [1], [1e-3]]),
     ]
 
 
-CAMERA_IDS = ["weak", "pinhole", "pinhole+f", "projective"]
+CAMERA_IDS = ["weak", "pinhole", "pinhole+f", "pinhole+f+range", "projective"]
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -521,3 +526,279 @@ def test_estimate_pinhole_errors():
         estimate_pinhole(X[:5], X[:5, :2], None, [0, 0])
     with pytest.raises(InputError, match="focal_length"):
         estimate_pinhole(X, X[:, :2], -1.0, [0, 0])
+
+
+# ----------------------------------------------------------------------------- the Camera API
+
+
+def exact_points(cam, n=20, rng=None):
+    """Head-sized points and their exact projections by ``cam``."""
+    X = head_points(n, rng or np.random.default_rng(7))
+    return X, cam.project(X)
+
+
+def test_registry_and_kinds():
+    assert CAMERAS == {"weak": WeakPerspectiveCamera, "pinhole": PinholeCamera, "projective": ProjectiveCamera}
+    assert [c.min_points for c in CAMERAS.values()] == [4, 4, 6]
+    for kind, cls in CAMERAS.items():
+        assert camera_class(kind) is cls and cls.kind == kind
+    with pytest.raises(InputError, match="camera must be one of weak, pinhole, projective") as e:
+        camera_class("fisheye")
+    assert e.value.param == "camera"
+    with pytest.raises(InputError):
+        camera_class(None)
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_cameras_implement_the_protocol(cam):
+    assert isinstance(cam, Camera)
+    assert CAMERAS[cam.kind] is type(cam)
+
+
+def test_weak_estimate_recovers_camera():
+    cam = WeakPerspectiveCamera(pose_rvec(-30, 15, -8), 140.0, [300.0, 260.0])
+    X, x = exact_points(cam)
+    est = WeakPerspectiveCamera.estimate(X, x, image_size=(640, 480), focal_length=5.0, validate=False)
+    assert type(est) is WeakPerspectiveCamera
+    np.testing.assert_allclose(est.params, cam.params, atol=1e-9)
+    with pytest.raises(InputError, match="at least 4"):
+        WeakPerspectiveCamera.estimate(X[:3], x[:3])
+
+
+def test_pinhole_estimate_recovers_camera_with_image_centre():
+    cam = PinholeCamera.for_image(pose_rvec(35, -12, 6), [0.1, -0.05, 6.0], 800.0, 640, 480)
+    X, x = exact_points(cam)
+    est = PinholeCamera.estimate(X, x, image_size=(640, 480), focal_length=800.0)
+    np.testing.assert_array_equal(est.principal_point, [319.5, 239.5])
+    assert not est.estimate_focal and est.focal_range is None
+    np.testing.assert_allclose(est.params, cam.params, atol=1e-6)
+    # an explicit principal point wins over the image centre
+    cam2 = PinholeCamera(cam.rvec, cam.t, 800.0, [300.0, 250.0])
+    est2 = PinholeCamera.estimate(X, cam2.project(X), image_size=(640, 480), focal_length=800.0,
+                                  principal_point=(300.0, 250.0))
+    np.testing.assert_allclose(est2.params, cam2.params, atol=1e-6)
+    with pytest.raises(InputError, match="image_size") as e:
+        PinholeCamera.estimate(X, x, focal_length=800.0)
+    assert e.value.param == "image_size"
+
+
+def test_pinhole_estimate_focal_length_within_range():
+    cam = PinholeCamera.for_image(pose_rvec(20, 10, -5), [0.1, 0.1, 5.0], 700.0, 640, 480)
+    X, x = exact_points(cam, 25)
+    est = PinholeCamera.estimate(X, x, image_size=(640, 480), focal_range=(64.0, 19200.0))
+    assert est.estimate_focal and est.focal_range == (64.0, 19200.0)
+    assert est.focal_length == pytest.approx(700.0, rel=1e-6)
+    np.testing.assert_allclose(est.params[:6], cam.params, atol=1e-6)
+    # a range below the true focal length: the estimate stops at its upper bound
+    low = PinholeCamera.estimate(X, x, image_size=(640, 480), focal_range=(100.0, 500.0))
+    assert low.focal_length == pytest.approx(500.0, rel=1e-9)
+    assert low.bounds()[1][6] == 500.0
+    # estimating the focal length needs 6 points
+    with pytest.raises(InputError, match="at least 6"):
+        PinholeCamera.estimate(X[:5], x[:5], image_size=(640, 480))
+    with pytest.raises(InputError, match="focal_range") as e:
+        PinholeCamera.estimate(X, x, image_size=(640, 480), focal_range=(500.0, 100.0))
+    assert e.value.param == "focal_range"
+
+
+def test_projective_estimate_recovers_camera():
+    _, _, _, P = synthetic_camera()
+    X, x = exact_points(ProjectiveCamera(P))
+    for validate in (True, False):
+        est = ProjectiveCamera.estimate(X, x, image_size=(640, 480), focal_length=3.0, validate=validate)
+        a, b = est.P / np.linalg.norm(est.P), P / np.linalg.norm(P)
+        assert np.abs(a - np.sign(np.sum(a * b)) * b).max() < 1e-8
+    with pytest.raises(InputError, match="at least 6"):
+        ProjectiveCamera.estimate(X[:5], x[:5])
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_stepped_zero_is_the_camera(cam):
+    same = cam.stepped(np.zeros(cam.n_params))
+    assert type(same) is type(cam)
+    np.testing.assert_array_equal(same.params, cam.params)
+    np.testing.assert_array_equal(same.matrix, cam.matrix)
+    assert same.to_dict() == cam.to_dict()
+    d = RNG.normal(scale=1e-3, size=cam.n_params)
+    np.testing.assert_allclose(cam.stepped(d).params, cam.params + d, rtol=0, atol=1e-12)
+    with pytest.raises(InputError, match="delta") as e:
+        cam.stepped(np.zeros(cam.n_params + 1))
+    assert e.value.param == "delta"
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_stepped_keeps_bounds(cam):
+    lower, upper = cam.bounds()
+    assert lower.shape == upper.shape == (cam.n_params,)
+    assert np.all(lower <= cam.params) and np.all(cam.params <= upper)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        try:
+            new = cam.stepped(rng.normal(scale=1000.0, size=cam.n_params))
+        except InputError:
+            continue
+        assert np.all(lower <= new.params) and np.all(new.params <= upper)
+        assert np.all(new.bounds()[0] == lower) and np.all(new.bounds()[1] == upper)
+
+
+def test_stepped_clips_focal_length_and_rejects_invalid_steps():
+    rvec = pose_rvec(10, 0, 0)
+    ranged = PinholeCamera(rvec, [0, 0, 8.0], 900.0, [0, 0], estimate_focal=True, focal_range=(450.0, 1800.0))
+    up = np.zeros(7)
+    up[6] = 5000.0
+    assert ranged.stepped(up).focal_length == 1800.0
+    assert ranged.stepped(-up).focal_length == 450.0
+    assert ranged.stepped(up).focal_range == (450.0, 1800.0)
+    free = PinholeCamera(rvec, [0, 0, 8.0], 900.0, [0, 0], estimate_focal=True)
+    assert free.bounds()[0][6] == 0.0 and free.bounds()[1][6] == np.inf
+    with pytest.raises(InputError, match="focal length"):
+        free.stepped(-up)
+    weak = WeakPerspectiveCamera(rvec, 100.0, [0, 0])
+    assert weak.bounds()[0][3] == 0.0
+    with pytest.raises(InputError, match="scale"):
+        weak.stepped([0, 0, 0, -100.0, 0, 0])
+    with pytest.raises(InputError, match="finite"):
+        weak.stepped([np.nan, 0, 0, 0, 0, 0])
+    proj = ProjectiveCamera(ranged.matrix)
+    assert np.all(np.isinf(proj.bounds()[0])) and np.all(np.isinf(proj.bounds()[1]))
+    # no rank check on the fast path (the solver checks the cost)
+    assert np.linalg.matrix_rank(proj.stepped(-proj.params).P) == 0
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_residuals_are_projection_minus_points(cam):
+    X = head_points(9)
+    x = cam.project(X) + RNG.normal(size=(9, 2))
+    r = cam.residuals(X, x)
+    assert r.shape == (18,)
+    np.testing.assert_array_equal(r, (cam.project(X) - x).ravel())
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_linearize_matches_finite_differences(cam):
+    X = head_points(8)
+    x, Jx, Jp = cam.linearize(X)
+    np.testing.assert_allclose(x, cam.project(X), rtol=1e-14, atol=1e-12)
+    Jp_n = numeric_jacobian(lambda p: cam.with_params(p).project(X), cam.params)
+    Jx_n = numeric_jacobian(lambda v: cam.project(v.reshape(-1, 3)), X.ravel())
+    Jx_n = Jx_n.reshape(8, 2, 8, 3)[np.arange(8), :, np.arange(8)]
+    assert Jp.shape == (8, 2, cam.n_params) and Jx.shape == (8, 2, 3)
+    assert rel_err(Jp, Jp_n) < 1e-6
+    assert rel_err(Jx, Jx_n) < 1e-6
+    # the Jacobian of stepped() is the same: a small step moves the projections by J delta
+    d = RNG.normal(scale=1e-6, size=cam.n_params)
+    np.testing.assert_allclose(cam.stepped(d).project(X) - x, Jp @ d, rtol=1e-3, atol=1e-9)
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_reestimated_lowers_reprojection_error(cam):
+    X, x = exact_points(cam, 30)
+    rng = np.random.default_rng(5)
+    # perturb: pose by ~1e-2 rad / units, the rest by 1e-3 relative
+    d = rng.normal(size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0) * 1e-3
+    bad = cam.stepped(d)
+    e0 = reprojection_rmse(bad, X, x)
+    assert e0 > 0.1
+    new = bad.reestimated(X, x)
+    assert type(new) is type(cam)
+    assert reprojection_rmse(new, X, x) < 1e-3 * e0
+    # exact data: nothing to gain, the camera is kept
+    assert reprojection_rmse(cam.reestimated(X, x), X, x) < 1e-6
+
+
+def test_projective_reestimated_keeps_camera_when_dlt_fails():
+    cam = cameras()[-1]
+    X = np.outer(np.linspace(-1, 1, 8), [0.3, 0.5, 0.2]) + [0.1, 0.0, 0.2]  # collinear: no unique DLT
+    assert cam.reestimated(X, cam.project(X)) is cam
+
+
+def test_to_camera_coordinates():
+    X = head_points(10)
+    pin = PinholeCamera(pose_rvec(25, -10, 5), [0.1, -0.2, 8.0], 900.0, [319.5, 239.5])
+    Xc = pin.to_camera_coordinates(X)
+    np.testing.assert_allclose(Xc, X @ pin.R.T + pin.t, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(Xc[:, 2], pin.depth(X), atol=1e-14)
+    # the projective camera of the same matrix (any scale) has the same camera coordinates
+    np.testing.assert_allclose(ProjectiveCamera(-3.0 * pin.matrix).to_camera_coordinates(X), Xc, atol=1e-10)
+    # weak perspective: R X + [t / s, 0], so that s times its xy is the projection
+    weak = WeakPerspectiveCamera(pose_rvec(25, -10, 5), 120.0, [320.0, 240.0])
+    Wc = weak.to_camera_coordinates(X)
+    np.testing.assert_allclose(Wc[:, 2], X @ weak.R[2], atol=1e-14)
+    np.testing.assert_allclose(weak.scale * Wc[:, :2], weak.project(X), atol=1e-10)
+    with pytest.raises(InputError, match="not a finite camera"):
+        ProjectiveCamera(weak.matrix).to_camera_coordinates(X)
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_pose_camera(cam):
+    if cam.kind == "pinhole":
+        assert cam.pose_camera() is cam
+    else:
+        assert cam.pose_camera() is None
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_degeneracy_empty_for_good_camera(cam):
+    assert cam.degeneracy(head_points(20), (640, 480)) == []
+
+
+def test_degeneracy_flags_principal_plane_and_points_behind():
+    X = head_points(20)
+    pin = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 0.1], 900.0, [319.5, 239.5])
+    n_behind = int(np.count_nonzero(pin.depth(X) <= 0))
+    assert 0 < n_behind < 20
+    msgs = pin.degeneracy(X)
+    assert msgs == [f"{n_behind} of 20 fitted model points are at or behind the camera"]
+    # all behind: still flagged for the pinhole camera
+    back = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, -5.0], 900.0, [319.5, 239.5])
+    assert back.degeneracy(X) == ["20 of 20 fitted model points are at or behind the camera"]
+    # the projective camera: only a principal plane through the points counts (P ~ -P)
+    cut = ProjectiveCamera(pin.matrix)
+    (msg,) = cut.degeneracy(X)
+    assert "principal plane cuts through the face" in msg
+    assert msg.split(": ")[1].startswith(f"{min(n_behind, 20 - n_behind)} of 20")
+    assert ProjectiveCamera(back.matrix).degeneracy(X) == []
+    assert ProjectiveCamera(-back.matrix).degeneracy(X) == []
+
+
+def test_degeneracy_flags_focal_length_at_bound():
+    X = head_points(20)
+    cam = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 8.0], 1800.0, [0, 0], estimate_focal=True,
+                        focal_range=(450.0, 1800.0))
+    (msg,) = cam.degeneracy(X, (640, 480))
+    assert msg.startswith("the estimated focal length 1800 px reached the plausible range's bound [450, 1800]")
+    inside = cam.stepped([0, 0, 0, 0, 0, 0, -100.0])
+    assert inside.degeneracy(X) == []
+    # a known focal length has no bound to reach
+    assert PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 8.0], 1800.0, [0, 0], focal_range=(450.0, 1800.0)).degeneracy(X) == []
+
+
+@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
+def test_camera_from_dict_round_trips_with_focal_range(cam):
+    back = camera_from_dict(json.loads(json.dumps(cam.to_dict())))
+    assert type(back) is type(cam)
+    assert back.to_dict() == cam.to_dict()
+    np.testing.assert_array_equal(back.params, cam.params)
+    np.testing.assert_array_equal(back.bounds()[0], cam.bounds()[0])
+    np.testing.assert_array_equal(back.bounds()[1], cam.bounds()[1])
+    if cam.kind == "pinhole":
+        assert back.focal_range == cam.focal_range
+        assert back.estimate_focal == cam.estimate_focal
+
+
+def test_focal_range_is_kept_and_validated():
+    cam = cameras()[3]
+    assert cam.focal_range == (450.0, 1800.0)
+    assert cam.with_params(cam.params).focal_range == (450.0, 1800.0)
+    assert cam.to_dict()["focal_range"] == [450.0, 1800.0]
+    assert cameras()[1].to_dict()["focal_range"] is None
+    for bad in [(0.0, 10.0), (10.0, 5.0), (1.0, np.inf), (1.0,), "ab"]:
+        with pytest.raises(InputError, match="focal_range") as e:
+            PinholeCamera(FRONTAL_RVEC, [0, 0, 8.0], 900.0, [0, 0], True, bad)
+        assert e.value.param == "focal_range"
+
+
+def test_skew_is_the_cross_product():
+    v, u = RNG.normal(size=(4, 3)), RNG.normal(size=(4, 3))
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", skew(v), u), np.cross(v, u), atol=1e-14)
+    np.testing.assert_array_equal(skew([1.0, 2.0, 3.0]), [[0, -3, 2], [3, 0, -1], [-2, 1, 0]])

@@ -313,6 +313,8 @@ class _GaussNewtonStep:
 class _Rotated:
     """The rotation ``R`` of a camera with an axis-angle ``rvec``, and its Jacobian, cached."""
 
+    rvec: np.ndarray  # declared by the dataclasses that use this mixin
+
     @cached_property
     def R(self) -> np.ndarray:
         """Rotation matrix (3, 3), read-only."""
@@ -943,7 +945,9 @@ class ProjectiveCamera(_CameraBase):
         return np.full(12, -np.inf), np.full(12, np.inf)
 
     def stepped(self, delta: Any) -> Self:
-        """The camera ``P + delta`` (row-major; the solver's update), without the rank check.
+        """The camera ``P + delta`` (row-major; the solver's update): the fast path, with
+        neither the rank nor a finiteness check (every real 3 x 4 matrix is a valid step; a
+        non-finite one gives a non-finite cost, which the solver rejects).
 
         Parameters
         ----------
@@ -956,12 +960,10 @@ class ProjectiveCamera(_CameraBase):
         Raises
         ------
         InputError
-            If an entry of the result is not finite.
+            If ``delta`` does not have shape (12,).
         """
         d = _check_delta(delta, 12, "ProjectiveCamera")
         P = self.P + d.reshape(3, 4)
-        if not np.isfinite(P).all():
-            raise _step_error("ProjectiveCamera", "every entry of P must stay finite")
         P.setflags(write=False)
         return _unchecked(type(self), P=P)
 
@@ -1177,7 +1179,7 @@ def camera_from_dict(d: Any) -> Camera:
     """
     if not isinstance(d, dict):
         raise InputError(f"camera description must be a mapping, got {type(d).__name__}")
-    model = d.get("model")
+    model: Any = d.get("model")
     by_model = {cls.model_name: cls for cls in CAMERAS.values()}
     try:
         cls = by_model[model]
