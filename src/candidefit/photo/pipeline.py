@@ -939,7 +939,7 @@ def track_video(
     warm_start: bool = True,
     smooth: float | None = None,
     write_video: bool = True,
-    progress: bool = False,
+    progress: Callable[[int, int | None], None] | None = None,
     max_frames: int | None = None,
     name: str | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
@@ -977,8 +977,11 @@ def track_video(
     smooth : float, optional
         Exponential smoothing factor in (0, 1] for the action parameters.
     write_video : bool
-    progress : bool
-        Show a progress bar with frames per second on stderr (rich).
+    progress : callable, optional
+        Called as ``progress(done, total)``: once with ``done`` 0 before the first frame, then
+        after every frame with the frames done so far; ``total`` is the frames expected (the
+        container's count, capped by ``max_frames``; None if unknown). Drawing a bar is the
+        caller's business (the command line draws one with rich).
     max_frames : int, optional
         Stop after this many frames.
     on_frame : callable, optional
@@ -1012,6 +1015,9 @@ def track_video(
     opts = _fit_options(options, fit_kwargs)
     if settle_frames < 1:
         raise InputError(f"settle_frames must be at least 1, got {settle_frames}", param="settle_frames")
+    if progress is not None and not callable(progress):
+        raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
+                         param="progress")
     smoother = ExponentialSmoother(smooth) if smooth is not None else None
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
@@ -1030,11 +1036,13 @@ def track_video(
         fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                        previous=[f"{stem}_track.partial.json"])
         writer = VideoOverlayWriter(fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False) if write_video else None
-        bar = _progress(progress, total if max_frames is None else min(total or max_frames, max_frames))
+        expected = total if max_frames is None else min(total or max_frames, max_frames)
         interrupted: int | None = None
         try:
             if writer is not None:
                 writer.__enter__()
+            if progress is not None:
+                progress(0, expected)
             for index, t_s, frame in frames:
                 if max_frames is not None and index >= max_frames:
                     break
@@ -1064,8 +1072,8 @@ def track_video(
                     on_frame(index, face)
                 if share_shape and fixed_shape is None and len(shapes) >= settle_frames:
                     fixed_shape = np.median(np.array(shapes), axis=0)
-                if bar is not None:
-                    bar.advance()
+                if progress is not None:
+                    progress(len(rows), expected)
         except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
             interrupted = getattr(exc, "signum", int(signal.SIGINT))
             if writer is not None:
@@ -1077,8 +1085,6 @@ def track_video(
             raise
         finally:
             frames.close()
-            if bar is not None:
-                bar.stop()
         try:
             return _commit_track(fset, writer, video, stem, rows, columns, fixed_shape, wlist, rejected,
                                  interrupted)
@@ -1155,38 +1161,3 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
         v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
     pts = r.camera.project(v)
     return draw_overlay(frame, pts, mesh_edges(model.triangles), r.landmarks, r.projected_landmarks)
-
-
-class _RichBar:
-    def __init__(self, total: int | None):
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-        )
-
-        class _Fps(TextColumn):
-            def render(self, task):  # noqa: D401 - rich API
-                from rich.text import Text
-
-                speed = task.finished_speed or task.speed
-                return Text(f"{speed:.2f} frames/s" if speed else "-- frames/s")
-
-        self._p = Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), _Fps(""),
-                           TimeElapsedColumn(), console=Console(stderr=True), transient=False)
-        self._p.start()
-        self._task = self._p.add_task("track", total=total)
-
-    def advance(self) -> None:
-        self._p.advance(self._task)
-
-    def stop(self) -> None:
-        self._p.stop()
-
-
-def _progress(show: bool, total: int | None):
-    return _RichBar(total) if show else None
-
