@@ -3,9 +3,7 @@ per-frame fits, and the warm-start guard (candidefit.photo.pipeline.WarmStartGua
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,64 +22,18 @@ from candidefit.photo.pipeline import (
     track_video,
     warm_start_point,
 )
+from videos import (
+    MOTIONS,
+    N_FRAMES,
+    PHOTOS,
+    CachingDetector,
+    applied_roll,
+    known_motion_videos,
+    shifted_clip,
+    write_video,
+)
 
-MOTIONS = ("roll", "shift", "scale", "static")
-PHOTOS = ("image_0010.png", "obama.jpg")
-N_FRAMES = 40
-WIDTH = 480
-ROLL_AMPLITUDE_DEG = 15.0
 POSE_TOLERANCE_DEG = 3.0
-
-
-def applied_roll(k: int, n: int = N_FRAMES) -> float:
-    """The roll video's image rotation at frame ``k`` (degrees, counter-clockwise)."""
-    return ROLL_AMPLITUDE_DEG * float(np.sin(2.0 * np.pi * k / n))
-
-
-def motion_frames(image: np.ndarray, centre: tuple[float, float], motion: str, n: int = N_FRAMES) -> list:
-    """``n`` frames of ``image`` moved by a known 2D motion about the face centre ``centre``:
-    ``roll`` (rotation ±15°, one sine period), ``shift`` (2 px per frame to the right),
-    ``scale`` (1.0 to 1.3) or ``static``."""
-    cv2 = pytest.importorskip("cv2")
-    h, w = image.shape[:2]
-    frames = []
-    for k in range(n):
-        if motion == "roll":
-            M = cv2.getRotationMatrix2D(centre, applied_roll(k, n), 1.0)
-        elif motion == "shift":
-            M = np.float32([[1, 0, 2 * k - n], [0, 1, 0]])
-        elif motion == "scale":
-            M = cv2.getRotationMatrix2D(centre, 0.0, 1.0 + 0.3 * k / (n - 1))
-        else:
-            M = np.float32([[1, 0, 0], [0, 1, 0]])
-        frames.append(cv2.warpAffine(image, M, (w, h), borderMode=cv2.BORDER_REFLECT))
-    return frames
-
-
-def write_video(frames: list, path: Path) -> Path:
-    """Motion-JPEG AVI at 10 frames/s."""
-    cv2 = pytest.importorskip("cv2")
-    h, w = frames[0].shape[:2]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
-    for f in frames:
-        vw.write(f)
-    vw.release()
-    return path
-
-
-class CachingDetector:
-    """Runs the wrapped detector once per distinct frame (the warm and the cold pass decode the
-    same frames), so that the two passes see identical landmarks and dlib runs once."""
-
-    def __init__(self, detector):
-        self.detector = detector
-        self.seen: dict[str, list] = {}
-
-    def detect(self, image):
-        key = hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
-        if key not in self.seen:
-            self.seen[key] = self.detector.detect(image)
-        return self.seen[key]
 
 
 @pytest.fixture(scope="module")
@@ -89,26 +41,20 @@ def tracked(shared_dir, model, tmp_path_factory):
     """Every (photo, motion) video tracked warm (the default) and cold (``warm_start=False``):
     ``{(photo, motion): (warm TrackResult, cold TrackResult, per-frame projected vertices of
     the warm fit, face size in px, frame size)}``."""
-    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     from candidefit.photo.detect import DlibDetector
 
     detector = CachingDetector(DlibDetector(upsample=0))  # faces of ~130 px: one scan is enough
     tmp = tmp_path_factory.mktemp("motion")
     out = {}
-    for photo in PHOTOS:
-        img = cv2.imread(str(shared_dir / "images" / photo))
-        img = cv2.resize(img, (WIDTH, round(img.shape[0] * WIDTH / img.shape[1])), interpolation=cv2.INTER_AREA)
-        box = detector.detect(img)[0].box
-        centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
-        for motion in MOTIONS:
-            video = write_video(motion_frames(img, centre, motion), tmp / f"{Path(photo).stem}_{motion}.avi")
-            vertices: list = []
-            warm = track_video(video, detector, tmp / "warm", model=model, write_video=False,
-                               on_frame=lambda k, face: vertices.append(
-                                   None if face is None else face.result.projected_vertices()))
-            cold = track_video(video, detector, tmp / "cold", model=model, write_video=False, warm_start=False)
-            out[photo, motion] = (warm, cold, vertices, box[2] - box[0], (img.shape[1], img.shape[0]))
+    for photo, motion, video, face_size, size in known_motion_videos(shared_dir / "images", detector, tmp):
+        vertices: list = []
+        warm = track_video(video, detector, tmp / "warm", model=model, write_video=False,
+                           on_frame=lambda k, face, v=vertices: v.append(
+                               None if face is None else face.result.projected_vertices()))
+        cold = track_video(video, detector, tmp / "cold", model=model, write_video=False, warm_start=False)
+        out[photo, motion] = (warm, cold, vertices, face_size, size)
     return out
 
 
@@ -253,17 +199,13 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
     pytest.importorskip("dlib")
     import json
 
-    import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli.photo import track
+    from candidefit.cli.app import app
 
-    app = typer.Typer(pretty_exceptions_enable=False)
-    app.command()(track)
-    app.command()(lambda: None)  # a second command, so that "track" is a subcommand
     img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
     img = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-    clip = write_video([np.roll(img, 2 * k, axis=1) for k in range(4)], tmp_path / "clip.avi")
+    clip = shifted_clip(img, 4, tmp_path / "clip.avi")
     for flag, warm in (("--warm-start", 3), ("--no-warm-start", 0)):
         r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / flag), "--json", "--no-video", flag])
         assert r.exit_code == 0, r.output
@@ -275,6 +217,12 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
         with open(tmp_path / flag / "clip_track.csv", newline="") as fh:
             col = [row["warm_start"] for row in csv.DictReader(fh)]
         assert col == ["False"] + ["True" if warm else "False"] * 3
+    # without --json the bar is drawn on stderr (the command's callback), counting to 4 of 4
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video"])
+    assert r.exit_code == 0, r.output
+    assert "tracking" in r.stderr and "4/4" in r.stderr and "face in 4 of 4 frames" in r.stdout
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video", "--no-progress"])
+    assert r.exit_code == 0 and "tracking" not in r.stderr, r.stderr
 
 
 def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model, tmp_path, monkeypatch):
@@ -300,6 +248,45 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     s = res.summary()
     assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [2])
     assert any("warm start rejected on 1 of 4 frames (fit error)" in w for w in res.warnings)
+
+
+def test_progress_callback_counts_every_frame_without_rich(annotated_face, model, tmp_path, monkeypatch):
+    """``track_video(progress=...)``: called with 0 first, then once per frame, the counts
+    monotone and ending at the frame count (or at ``max_frames``), the total the expected
+    frames; the library draws nothing itself (it runs with rich unimportable)."""
+    pytest.importorskip("cv2")
+    import sys
+
+    from candidefit.errors import InputError
+
+    monkeypatch.setitem(sys.modules, "rich", None)  # `import rich` now raises ImportError
+    clip = write_video([np.zeros((1024, 1280, 3), np.uint8) + k for k in range(6)], tmp_path / "clip.avi")
+    det = _FixedDetector(annotated_face.landmarks)
+    for max_frames, n in ((None, 6), (4, 4)):
+        calls: list[tuple[int, int | None]] = []
+        res = track_video(clip, det, tmp_path / f"out{n}", model=model, write_video=False, max_frames=max_frames,
+                          progress=lambda done, total, c=calls: c.append((done, total)))
+        assert res.n_frames == n
+        assert calls == [(k, n) for k in range(n + 1)]
+    with pytest.raises(InputError, match="^progress must be a callable") as exc:
+        track_video(clip, det, tmp_path / "bad", model=model, write_video=False, progress=True)
+    assert exc.value.param == "progress"
+    assert not (tmp_path / "bad").exists()  # refused before anything is written
+
+
+def test_cli_frame_bar_draws_the_counts_on_stderr(capsys):
+    """The command line's bar (cli.photo._FrameBar), fed as track_video feeds it: drawn on
+    stderr from the first call, stopped when its block ends, the last count shown."""
+    from candidefit.cli.photo import _FrameBar
+
+    with _FrameBar() as bar:
+        for k in range(4):
+            bar(k, 3)
+    out, err = capsys.readouterr()
+    assert out == "" and "tracking" in err and "3/3" in err
+    with _FrameBar():  # never called (no frame decoded): nothing drawn, nothing to stop
+        pass
+    assert capsys.readouterr() == ("", "")
 
 
 class _SequenceDetector:
@@ -358,7 +345,8 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     fixed = np.median([r.shape for r in cold], axis=0)
     cold += [fit_landmarks(lm, model=model, image_size=size, fixed_shape=fixed) for lm in seq[10:]]
     C = np.array([[*(r.pose_dict()[k] for k in ("yaw", "pitch", "roll")),
-                   np.abs(r.projected_vertices() - lm.mean(axis=0)).max()] for r, lm in zip(cold, seq)])
+                   np.abs(r.projected_vertices() - lm.mean(axis=0)).max()]
+                  for r, lm in zip(cold, seq, strict=True)])
     new, rejected = _track_landmarks(seq, model, size)
     assert np.abs(new[:, :3] - C[:, :3]).max() <= POSE_TOLERANCE_DEG
     assert new[:, 3].max() <= 1.2 * C[:, 3].max()

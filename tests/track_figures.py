@@ -18,7 +18,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -26,14 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import candidefit.photo.pipeline as pipeline  # noqa: E402
 from candidefit.model.lookup import load_model  # noqa: E402
 from candidefit.photo.detect import DlibDetector  # noqa: E402
-from test_tracking import (  # noqa: E402
-    MOTIONS,
-    PHOTOS,
-    WIDTH,
-    CachingDetector,
-    motion_frames,
-    write_video,
-)
+from videos import CachingDetector, face_photo, known_motion_videos, rotated_frames, write_video  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
@@ -72,20 +64,16 @@ def full_resolution() -> None:
         tmp = Path(tmp)
         print("video | before: max |dyaw| |dpitch| |droll|, mesh outside px | after: ... | rejected")
         for photo in ("image_0010.png", "obama.jpg", "biden.jpg"):
-            img = cv2.imread(str(SHARED / "images" / photo))
-            box = detector.detect(img)[0].box
-            centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
-            frames = [cv2.warpAffine(img, cv2.getRotationMatrix2D(centre, float(k), 1.0),
-                                     (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
-                      for k in range(40)]
-            video = write_video(frames, tmp / f"{Path(photo).stem}_roll1.avi")
+            img, _, centre = face_photo(SHARED / "images", photo, detector, width=None)
+            video = write_video(rotated_frames(img, centre, range(40)), tmp / f"{Path(photo).stem}_roll1.avi")
             size = (img.shape[1], img.shape[0])
             cold = _poses(pipeline.track_video(video, detector, tmp, model=model, write_video=False,
                                                warm_start=False))
             seen: list = []
-            keep = lambda k, face: seen.append(face.result.projected_vertices())  # noqa: E731
+            keep = lambda k, face, s=seen: s.append(face.result.projected_vertices())  # noqa: E731
             before = _poses(_track_as_before(video, detector, tmp, model, on_frame=keep))
-            out_before, seen = _outside(seen, size), []
+            out_before = _outside(seen, size)
+            seen.clear()
             res = pipeline.track_video(video, detector, tmp, model=model, write_video=False, on_frame=keep)
             after, out_after = _poses(res), _outside(seen, size)
             db, da = np.abs(before - cold).max(axis=0), np.abs(after - cold).max(axis=0)
@@ -102,20 +90,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         print("video | before: max |dyaw| |dpitch| |droll| | after: max |dyaw| |dpitch| |droll| | rejected")
-        for photo in PHOTOS:
-            img = cv2.imread(str(SHARED / "images" / photo))
-            img = cv2.resize(img, (WIDTH, round(img.shape[0] * WIDTH / img.shape[1])), interpolation=cv2.INTER_AREA)
-            box = detector.detect(img)[0].box
-            centre = ((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0)
-            for motion in MOTIONS:
-                video = write_video(motion_frames(img, centre, motion), tmp / f"{Path(photo).stem}_{motion}.avi")
-                cold = _poses(pipeline.track_video(video, detector, tmp, model=model, write_video=False,
-                                                   warm_start=False))
-                before = np.abs(_poses(_track_as_before(video, detector, tmp, model)) - cold).max(axis=0)
-                res = pipeline.track_video(video, detector, tmp, model=model, write_video=False)
-                after = np.abs(_poses(res) - cold).max(axis=0)
-                print(f"{Path(photo).stem} {motion} | " + " ".join(f"{v:.2f}" for v in before) + " | "
-                      + " ".join(f"{v:.2f}" for v in after) + f" | {len(res.warm_start_rejected)}")
+        for photo, motion, video, _, _ in known_motion_videos(SHARED / "images", detector, tmp):
+            cold = _poses(pipeline.track_video(video, detector, tmp, model=model, write_video=False,
+                                               warm_start=False))
+            before = np.abs(_poses(_track_as_before(video, detector, tmp, model)) - cold).max(axis=0)
+            res = pipeline.track_video(video, detector, tmp, model=model, write_video=False)
+            after = np.abs(_poses(res) - cold).max(axis=0)
+            print(f"{Path(photo).stem} {motion} | " + " ".join(f"{v:.2f}" for v in before) + " | "
+                  + " ".join(f"{v:.2f}" for v in after) + f" | {len(res.warm_start_rejected)}")
 
 
 if __name__ == "__main__":
