@@ -127,14 +127,9 @@ def test_default_pick_is_the_real_face_not_the_larger_decoy(shared_dir, detector
 def test_cli_fit_prints_and_stores_the_detector_score(shared_dir, tmp_path):
     cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    import typer
     from typer.testing import CliRunner
 
-    from candidefit.cli.photo import fit
-
-    app = typer.Typer(pretty_exceptions_enable=False)
-    app.command()(fit)
-    app.command()(lambda: None)  # a second command, so that "fit" is a subcommand
+    from candidefit.cli.app import app
     img, _ = compose_decoy(shared_dir)
     path = tmp_path / "decoy.png"
     cv2.imwrite(str(path), img)

@@ -90,16 +90,27 @@ def _check_interrupted_message(stderr: str, sig: int) -> None:
     if sig == signal.SIGINT and not lines:
         return
     if sig == signal.SIGINT:  # candidefit.cli.app.main's one line for exit status 130
-        assert lines[-1] == "candidefit: interrupted" or lines[-1].startswith("candidefit: interrupted (SIGINT)"), stderr
+        assert lines[-1] == "candidefit: interrupted" \
+            or lines[-1].startswith("candidefit: interrupted (SIGINT)"), stderr
     else:
         assert lines[-1].startswith(f"candidefit: interrupted ({signal.Signals(sig).name})"), stderr
     assert all(("complete: false" in ln or "nothing written" in ln) and ": interrupted after " in ln
                for ln in lines[:-1]), stderr  # track's line naming the partial set
 
 
-def _kill_runs(args, out: Path, logdir: Path, sig: int, seed: int, check) -> list[int]:
+def _kill_runs(args, out: Path, logdir: Path, sig: int, seed: int, check, after=None) -> list[int]:
+    """One run to its end, then ``RUNS`` runs killed by ``sig`` at seeded random moments within
+    that run's duration, then one more run to its end.
+
+    After every killed run ``check(status)`` judges the outputs, and (but for SIGKILL) no
+    temporary file or file outside a set is left; ``after()`` is called after the first run and
+    after every killed one (to note the sets the next runs must keep). Checks that some kill
+    landed inside a run and that the last run leaves no temporary file. Returns the statuses
+    of the killed runs."""
     base = run_cli(args, logdir)
     assert base.status == 0, base.stderr
+    if after is not None:
+        after()
     duration = time.monotonic() - base.started
     rng = random.Random(seed)
     statuses = []
@@ -116,6 +127,9 @@ def _kill_runs(args, out: Path, logdir: Path, sig: int, seed: int, check) -> lis
         if sig != signal.SIGKILL:
             assert not temp_files(out)
             assert set(os.listdir(out)) == _all_listed(out)  # no file outside a set
+        if after is not None:
+            after()
+    assert any(s != 0 for s in statuses)  # the kills did land inside runs
     final = run_cli(args, logdir)
     assert final.status == 0, final.stderr
     assert not temp_files(out)
@@ -136,8 +150,7 @@ def test_fit_killed(sig, photos, fast_detector, warm, tmp_path):
         if sig != signal.SIGKILL:  # the commit is never cut by SIGINT/SIGTERM
             assert present == stems
 
-    statuses = _kill_runs(args, out, tmp_path, sig, seed=int(sig), check=check)
-    assert any(s != 0 for s in statuses)  # the kills did land inside runs
+    _kill_runs(args, out, tmp_path, sig, seed=int(sig), check=check)
     assert sorted(p.name for p in out.glob("[!.]*.json")) == sorted(f"{s}.json" for s in stems)
 
 
@@ -147,10 +160,10 @@ def test_track_killed(sig, clip, fast_detector, warm, tmp_path):
     frames = 12
     args = ["track", clip, "-o", out, "--method", "A6-WP", "--camera", "weak", "--max-frames", frames,
             "--no-progress"]
-    complete_before = {}
+    manifest, partial = out / "clip_track.json", out / "clip_track.partial.json"
+    complete_before: dict[str, bytes] = {}
 
     def check(status):
-        manifest, partial = out / "clip_track.json", out / "clip_track.partial.json"
         if manifest.exists():
             check_set(manifest)
             d = json.loads(manifest.read_text())
@@ -167,38 +180,15 @@ def test_track_killed(sig, clip, fast_detector, warm, tmp_path):
             assert d["complete"] is False and 1 <= d["frames"] <= frames  # all: cut while finishing
             assert d["interrupted_by"] in ("SIGINT", "SIGTERM")
 
-    def snapshot():
-        complete_before.clear()
-        m = out / "clip_track.json"
-        for n in check_set(m) + [m.name]:
-            complete_before[n] = (out / n).read_bytes()
+    def snapshot():  # the complete set that later interrupted runs must keep
+        if manifest.exists():
+            complete_before.clear()
+            for n in check_set(manifest) + [manifest.name]:
+                complete_before[n] = (out / n).read_bytes()
 
-    base = run_cli(args, tmp_path)
-    assert base.status == 0, base.stderr
-    snapshot()
-    rng = random.Random(100 + int(sig))
-    duration = time.monotonic() - base.started
-    statuses = []
-    for _ in range(RUNS):  # 10 killed runs
-        child = start_cli(args, tmp_path)
-        time.sleep(rng.uniform(0.0, duration))
-        child.send(sig)
-        status = child.wait(120)
-        assert status in _expected_status(sig), (status, child.stderr)
-        statuses.append(status)
-        if status == 128 + sig:
-            _check_interrupted_message(child.stderr, sig)
-        check(status)
-        if sig != signal.SIGKILL:
-            assert not temp_files(out)
-            assert set(os.listdir(out)) == _all_listed(out)
-        if (out / "clip_track.json").exists():  # the set that later interrupted runs must keep
-            snapshot()
-    assert any(s != 0 for s in statuses)
-    final = run_cli(args, tmp_path)
-    assert final.status == 0, final.stderr
-    assert not temp_files(out) and not (out / "clip_track.partial.json").exists()
-    assert set(os.listdir(out)) == _all_listed(out) == {
+    _kill_runs(args, out, tmp_path, sig, seed=100 + int(sig), check=check, after=snapshot)
+    assert not partial.exists()
+    assert set(os.listdir(out)) == {
         "clip_track.json", "clip_track.csv", "clip_overlay.mp4", *(["clip_track.parquet"] if _pq() else [])}
 
 
