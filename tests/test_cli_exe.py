@@ -15,8 +15,28 @@ from pathlib import Path
 
 import pytest
 
-EXE = Path(sys.executable).parent / "candidefit"
-pytestmark = pytest.mark.skipif(not EXE.is_file(), reason=f"no installed candidefit executable at {EXE}")
+EXE = Path(sys.executable).with_name("candidefit")
+
+
+def _has_entry_point() -> bool:
+    """The package is installed in this interpreter's environment with its ``candidefit`` script."""
+    from importlib.metadata import entry_points
+
+    return any(ep.name == "candidefit" for ep in entry_points(group="console_scripts"))
+
+
+# only a plain source tree (no install at all) skips; an install without its script fails below
+pytestmark = pytest.mark.skipif(not _has_entry_point(), reason="candidefit is not installed in this environment")
+
+
+def test_the_executable_is_installed_and_runs_this_checkout():
+    """The script beside the interpreter exists and imports the package from this source tree."""
+    assert EXE.is_file() and os.access(EXE, os.X_OK), EXE
+    shebang = EXE.read_text().splitlines()[0]
+    assert shebang.startswith("#!") and Path(shebang[2:].strip()).parent == EXE.parent, shebang
+    where = subprocess.run([shebang[2:].strip(), "-c", "import candidefit; print(candidefit.__file__)"],
+                           capture_output=True, text=True, timeout=60)
+    assert Path(where.stdout.strip()).resolve() == Path(__file__).resolve().parents[1] / "src/candidefit/__init__.py"
 
 
 def run(*args, timeout: float = 120, cwd=None) -> subprocess.CompletedProcess:
@@ -48,6 +68,12 @@ USAGE_ERRORS = {
     "one of two values": (["fit", "--image-size", "100"], "--image-size"),
     "unknown command": (["bogus"], "No such command 'bogus'"),
     "missing file": (["model", "install", "{junk}/missing.wfm"], "does not exist"),
+    "missing landmark file": (["fit", "--landmarks", "{junk}/missing.pts", "--image-size", "100", "100"],
+                              "{junk}/missing.pts: landmark file not found"),
+    "lambda-c not a number": (["fit", "--lambda-c", "abc"], "Invalid value for '--lambda-c'"),
+    "lambda-c out of range (subsets)": (["subsets", "--lambda-c", "2"], "--lambda-c must be in (0, 1], got 2.0"),
+    "lambda-c out of range (fit)": (["fit", "--landmarks", "{shared}/images/einstein.pts", "--image-size", "817",
+                                     "1024", "--lambda-c", "0"], "--lambda-c"),
     "directory for a file": (["model", "install", "{junk}/folder"], "is a directory"),
     "negative seed (evaluate)": (["evaluate", "--seed", "-1"], "'--seed'"),
     "negative seed (bench)": (["bench", "--seed", "-1"], "'--seed'"),
@@ -57,11 +83,13 @@ USAGE_ERRORS = {
 
 
 @pytest.mark.parametrize("case", list(USAGE_ERRORS))
-def test_usage_error_is_one_line_and_status_2(case, junk):
+def test_usage_error_is_one_line_and_status_2(case, junk, shared_dir):
     args, expected = USAGE_ERRORS[case]
-    res = run(*[a.format(junk=junk) for a in args])
+    res = run(*[a.format(junk=junk, shared=shared_dir) for a in args])
     line = assert_one_error_line(res)
-    assert expected in line
+    assert expected.format(junk=junk) in line
+    if "lambda-c" in case:  # the library's parameter name became the flag
+        assert "lambda_c" not in line
     assert res.stdout == ""
 
 
@@ -79,12 +107,26 @@ def test_help_exits_0(args):
     assert res.returncode == 0 and res.stderr == "" and "Usage:" in res.stdout
 
 
-def test_subsets_json_counts(model_path):
+def test_subsets_json_counts(model, model_path):
+    """ibug68: 52 estimable action units and 13 shape units, as the library's own
+    split_parameters gives them, subsets U_k and all."""
+    from candidefit.fit.schemes import get_scheme
+    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, split_parameters
+
     res = run("subsets", "--json", "--model", model_path)
     assert res.returncode == 0 and res.stderr == ""
     d = json.loads(res.stdout)
     assert d["estimable_animation_units"] == 52 and d["estimable_shape_units"] == 13
-    assert d["landmarks"] == "ibug68"
+    assert d["landmarks"] == "ibug68" and d["lambda_c"] == LAMBDA_C_DEFAULT
+    scheme = get_scheme("ibug68", model)
+    a = split_parameters(model.A, scheme.vertex_indices, model.animation_unit_names, LAMBDA_C_DEFAULT)
+    s = split_parameters(model.S, scheme.vertex_indices, model.shape_unit_names, LAMBDA_C_DEFAULT)
+    assert (len(a.estimable), len(s.estimable)) == (52, 13)
+    assert d["feature_points"] == len(scheme.vertex_indices)
+    assert d["animation_subsets"] == a.subset_names() and d["shape_subsets"] == s.subset_names()
+    assert d["non_estimable_animation_units"] == [model.animation_unit_names[i] for i in a.non_estimable]
+    assert d["non_estimable_shape_units"] == [model.shape_unit_names[i] for i in s.non_estimable]
+    assert len(a.estimable) + len(a.non_estimable) == model.n_animation_units
 
 
 def test_bench_json(model_path):
@@ -181,6 +223,38 @@ def _muct_csv() -> Path:
     return default_muct_path()
 
 
+def _interrupt_evaluate(model_path, args: list[str], group: bool):
+    """Start ``candidefit evaluate ARGS --json`` in a new session, wait 3 s, send SIGINT (to the
+    whole process group, as a terminal's Ctrl-C does, or to the process alone); returns the
+    process, its stdout and stderr, and the seconds from the signal to its end (at most 30)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    # SIG_DFL: like a terminal's foreground job (a background job of a script, as CI may run
+    # pytest, inherits SIGINT ignored, and candidefit then keeps ignoring it)
+    proc = subprocess.Popen([str(EXE), "evaluate", *args, "--json", "--model", str(model_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        time.sleep(3)  # start-up and the first faces
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        t0 = time.monotonic()
+        if group:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, err = proc.communicate()
+            pytest.fail(f"still running 30 s after SIGINT; stderr: {err[-2000:]}")
+        return proc, out, err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
 @pytest.mark.parametrize("run", [["--trials", "100"], ["--prior-study"]], ids=["evaluate", "prior-study"])
 def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run):
@@ -189,29 +263,7 @@ def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run):
     5 s, and no worker left behind."""
     if "--prior-study" in run and not _muct_csv().is_file():
         pytest.skip(f"the prior study needs the MUCT landmarks ({_muct_csv()})")
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
-    # SIG_DFL: like a terminal's foreground job (a background job of a script, as CI may run
-    # pytest, inherits SIGINT ignored, and candidefit then keeps ignoring it)
-    proc = subprocess.Popen([str(EXE), "evaluate", "--jobs", "2", *run, "--json",
-                             "--model", str(model_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True, env=env,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        time.sleep(3)  # start-up and the first faces
-        assert proc.poll() is None, "the run ended before it could be interrupted"
-        t0 = time.monotonic()
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            out, err = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            out, err = proc.communicate()
-            pytest.fail(f"still running 30 s after SIGINT; stderr: {err[-2000:]}")
-        elapsed = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    proc, out, err, elapsed = _interrupt_evaluate(model_path, ["--jobs", "2", *run], group=True)
     assert proc.returncode == 130, err
     assert elapsed < 5, elapsed
     assert err.splitlines() == ["candidefit: interrupted"], err
@@ -220,6 +272,19 @@ def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run):
     while _live_group_members(proc.pid):  # the workers went with it
         assert time.monotonic() < deadline, "worker processes outlived the interrupted run"
         time.sleep(0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
+def test_sigint_to_the_process_stops_evaluate_jobs_1(model_path):
+    """SIGINT to the ``candidefit`` process alone during ``evaluate --jobs 1`` (the fits run in
+    the process itself): exit status 130, exactly one line on stderr, no traceback, nothing on
+    stdout, within 5 s."""
+    proc, out, err, elapsed = _interrupt_evaluate(model_path, ["--jobs", "1", "--trials", "100"], group=False)
+    assert proc.returncode == 130, err
+    assert err.splitlines() == ["candidefit: interrupted"] and "Traceback" not in err, err
+    assert out == "" and elapsed < 5, (out, elapsed)
+    assert _live_group_members(proc.pid) == []
 
 
 def _live_group_members(pgid: int) -> list[int]:
