@@ -129,6 +129,7 @@ def test_subsets_json_counts(model, model_path):
     assert len(a.estimable) + len(a.non_estimable) == model.n_animation_units
 
 
+@pytest.mark.slow
 def test_bench_json(model_path):
     res = run("bench", "--faces", "3", "--repeat", "1", "--json", "--model", model_path)
     assert res.returncode == 0, res.stderr
@@ -205,6 +206,7 @@ def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(mod
     assert "cannot write" in line
 
 
+@pytest.mark.slow
 def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
     from candidefit.evaluation.protocol import usable_cpus
 

@@ -328,6 +328,7 @@ def _track_landmarks(seq, model, image_size, old_warm_start=False):
     return np.array(out), rejected
 
 
+@pytest.mark.slow
 def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     """einstein.pts turned 1° per frame for 40 frames, 1 px of seeded noise: the former warm
     start (previous camera and parameters) drifted by 11° of pitch and its mesh grew to 6 times
