@@ -27,6 +27,7 @@ pytest.importorskip("dlib")
 from candidefit.photo.imaging import read_image, write_image  # noqa: E402
 from forked_cli import run_cli, start_cli  # noqa: E402
 from test_outputs import _clip, check_set, temp_files  # noqa: E402
+from test_outputs import _has_pyarrow as _pq  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -190,14 +191,6 @@ def test_track_killed(sig, clip, fast_detector, warm, tmp_path):
     assert not partial.exists()
     assert set(os.listdir(out)) == {
         "clip_track.json", "clip_track.csv", "clip_overlay.mp4", *(["clip_track.parquet"] if _pq() else [])}
-
-
-def _pq() -> bool:
-    try:
-        import pyarrow.parquet  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def test_real_process_sigint_track(clip, tmp_path):
