@@ -1,5 +1,5 @@
 """The figures of docs/tracking.md: warm-started tracking against cold per-frame fits on the
-known-motion videos of tests/test_tracking.py, with the warm start as it was (the previous
+known-motion videos of tests/videos.py (those of tests/test_tracking.py), with the warm start as it was (the previous
 frame's camera and parameters, unchecked) and as it is (camera re-estimated, leaky actions,
 guard).
 
