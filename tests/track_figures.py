@@ -1,7 +1,7 @@
 """The figures of docs/tracking.md: warm-started tracking against cold per-frame fits on the
-known-motion videos of tests/videos.py (those of tests/test_tracking.py), with the warm start as it was (the previous
-frame's camera and parameters, unchecked) and as it is (camera re-estimated, leaky actions,
-guard).
+known-motion videos of tests/videos.py (those of tests/test_tracking.py), with the warm start
+as it was (the previous frame's camera and parameters, unchecked) and as it is (camera
+re-estimated, leaky actions, guard).
 
     .venv/bin/python tests/track_figures.py          # the 8 videos, 480 px wide
     .venv/bin/python tests/track_figures.py --full   # full resolution, roll 1° per frame to 39°
