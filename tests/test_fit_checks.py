@@ -100,7 +100,8 @@ def _random_points(seed, n=68, size=400):
 def test_no_head_pose_is_a_warning_and_camera_vertices_raise_fit_error(model, f10):
     # fitted model points 50 times too deep (as DLT-S gives on obama.jpg): no pinhole pose fits
     good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
-    deep = dataclasses.replace(good, model_points=good.model_points * [1.0, 1.0, 50.0])
+    deep = dataclasses.replace(good, mesh=dataclasses.replace(
+        good.mesh, model_points=good.mesh.model_points * [1.0, 1.0, 50.0]))
     for r in (deep, fit_landmarks(_random_points(0), "ibug68", model, image_size=(400, 400), method="DLT-S")):
         assert r.pose_camera is None and r.pose_dict() is None and not r.has_pose
         assert "no_head_pose" in _codes(r) and "focal length" in r.pose_error
@@ -154,7 +155,7 @@ def test_landmarks_far_outside_the_image(model, f10):
     r = fit_landmarks(f10 + 5000.0, "ibug68", model, image_size=IMAGE_0010)
     assert "landmarks_outside_image" in _codes(r)
     w = next(w for w in r.warnings if w.code == "landmarks_outside_image")
-    assert w.message.startswith("68 of 68") or w.message.split()[0] == str(len(r.landmarks))
+    assert w.message.startswith("68 of 68") or w.message.split()[0] == str(len(r.mesh.landmarks))
     # inside (the annotated face): none
     assert "landmarks_outside_image" not in _codes(fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010))
 
@@ -289,10 +290,11 @@ def test_wide_integer_and_float32_landmarks_fit(model, f10, dtype):
 
 def test_bad_initial_fixed_shape_image_size_model(model, f10):
     good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
-    nan = dataclasses.replace(good, shape=np.full(14, np.nan))
+    nan = dataclasses.replace(good, parameters=dataclasses.replace(good.parameters, shape=np.full(14, np.nan)))
     _refused("initial", "NaN", f10, "ibug68", model, initial=nan)
     _refused("initial", "FitResult", f10, "ibug68", model, initial={"shape": [0] * 14})
-    _refused("initial", "parameters", f10, "ibug68", model, initial=dataclasses.replace(good, shape=np.zeros(3)))
+    _refused("initial", "parameters", f10, "ibug68", model, initial=dataclasses.replace(
+        good, parameters=dataclasses.replace(good.parameters, shape=np.zeros(3))))
     _refused("fixed_shape", "14 finite", f10, "ibug68", model, fixed_shape=[np.nan] * 14)
     _refused("fixed_shape", "complex", f10, "ibug68", model, fixed_shape=np.zeros(14, complex))
     for size in [(0, 480), (640.5, 480), (np.nan, 480), ("640", "480"), (640,), (True, 480)]:
@@ -327,7 +329,7 @@ def test_bad_options_name_the_parameter(model, f10, option, value, match):
 
 def test_lambda_t_at_its_maximum_still_fits(model, f10):
     r = fit_landmarks(f10, "ibug68", model, lambda_t=options.LAMBDA_T_MAX)
-    assert r.finite and r.e_flip == 0 and np.isfinite(r.cost_history).all()
+    assert r.finite and r.e_flip == 0 and np.isfinite(r.diagnostics.cost_history).all()
 
 
 def test_input_error_param_maps_to_a_flag():

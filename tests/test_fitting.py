@@ -45,7 +45,7 @@ def _landmarks(scheme, cam, v, noise=0.0, seed=0):
 
 
 def _vertex_rms(model, result, v):
-    d = (result.v_hat - v)[model.used_vertices]
+    d = (result.mesh.v_hat - v)[model.used_vertices]
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
@@ -60,7 +60,7 @@ def test_noise_free_projective_fit_is_exact(model, face):
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT", max_iterations=400,
                       tol=1e-15)
     assert r.reprojection_rmse_px < 1e-3
-    assert len(r.estimated_animation) == 65 and len(r.estimated_shape) == 14
+    assert len(r.parameters.estimated_animation) == 65 and len(r.parameters.estimated_shape) == 14
 
 
 def test_noise_free_pinhole_fit_recovers_the_mesh(model, face):
@@ -127,11 +127,11 @@ def test_every_method_runs_to_a_sane_result(model, face, method):
         assert key in d
     assert len(d["landmarks"]) == scheme.point_indices.size
     if method.startswith("A6"):
-        assert len(r.estimated_animation) == 6
-        ids = [model.animation_unit_ids[i] for i in r.estimated_animation]
+        assert len(r.parameters.estimated_animation) == 6
+        ids = [model.animation_unit_ids[i] for i in r.parameters.estimated_animation]
         assert sorted(ids) == sorted(["AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5"])
     # the cost never increases
-    h = np.array(r.cost_history)
+    h = np.array(r.diagnostics.cost_history)
     assert np.all(np.diff(h) <= 1e-9 * h[:-1])
 
 
@@ -149,7 +149,7 @@ def test_result_mesh_outputs(model, face):
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE, contour="fixed")
     x = r.projected_vertices()
     assert x.shape == (model.n_vertices, 2)
-    assert np.allclose(x[scheme.vertex_indices], r.projected_landmarks, atol=1e-9)
+    assert np.allclose(x[scheme.vertex_indices], r.mesh.projected_landmarks, atol=1e-9)
     cv = r.camera_vertices()
     assert cv.shape == (model.n_vertices, 3) and np.all(cv[:, 2] > 0)  # in front of the camera
     assert set(r.shape_dict()) == set(model.shape_unit_names)
@@ -162,9 +162,10 @@ def test_warm_start_and_fixed_shape(model, face):
     f = _landmarks(scheme, cam, v, noise=0.5)
     r0 = fit_landmarks(f, scheme, model, image_size=SIZE)
     r1 = fit_landmarks(f, scheme, model, image_size=SIZE, initial=r0)
-    assert r1.iterations <= r0.iterations and r1.cost_history[-1] <= r0.cost_history[-1] * (1 + 1e-9)
+    g0, g1 = r0.diagnostics, r1.diagnostics
+    assert g1.iterations <= g0.iterations and g1.cost_history[-1] <= g0.cost_history[-1] * (1 + 1e-9)
     r2 = fit_landmarks(f, scheme, model, image_size=SIZE, fixed_shape=r0.shape)
-    assert np.array_equal(r2.shape, r0.shape) and r2.estimated_shape == ()
+    assert np.array_equal(r2.shape, r0.shape) and r2.parameters.estimated_shape == ()
 
 
 def test_deterministic(model, face):
@@ -184,8 +185,8 @@ def test_contour_modes(model):
     fixed = fit_landmarks(f, scheme, model, contour="fixed")
     excl = fit_landmarks(f, scheme, model, contour="exclude")
     dyn = fit_landmarks(f, scheme, model, contour="dynamic")
-    assert len(excl.landmarks) == len(fixed.landmarks) - n_contour
-    assert len(dyn.landmarks) == len(fixed.landmarks)
+    assert len(excl.mesh.landmarks) == len(fixed.mesh.landmarks) - n_contour
+    assert len(dyn.mesh.landmarks) == len(fixed.mesh.landmarks)
     # sliding along the outline can only bring the contour points closer than fixed vertices would
     # for the same pose; here the truth is the fixed vertices, so the dynamic fit stays as good
     assert dyn.reprojection_rmse_px < 2.0 * fixed.reprojection_rmse_px + 0.5

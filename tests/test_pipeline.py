@@ -64,7 +64,7 @@ def test_fit_to_annotation_rms_under_5_percent_of_iod(annotated_fits, stem):
     fit, ref = annotated_fits[stem]
     assert len(fit.faces) == 1 and fit.faces[0].source == "landmarks"
     r = fit.faces[0].result
-    rms = np.sqrt(np.mean(np.sum((r.projected_landmarks - r.landmarks) ** 2, axis=1)))
+    rms = np.sqrt(np.mean(np.sum((r.mesh.projected_landmarks - r.mesh.landmarks) ** 2, axis=1)))
     assert rms == pytest.approx(r.reprojection_rmse_px)
     assert rms / inter_ocular_distance(ref) < 0.05
 
@@ -142,8 +142,8 @@ def test_overlay_mesh_sits_on_the_face(detected_fits):
         face = fit.faces[0]
         r = face.result
         iod = inter_ocular_distance(face.landmarks)
-        assert np.median(np.linalg.norm(r.projected_landmarks - r.landmarks, axis=1)) < 0.05 * iod
-        pv = r.projected_vertices()[np.unique(r.triangles)]
+        assert np.median(np.linalg.norm(r.mesh.projected_landmarks - r.mesh.landmarks, axis=1)) < 0.05 * iod
+        pv = r.projected_vertices()[np.unique(r.mesh.triangles)]
         x0, y0, x1, y1 = face.box
         centre = pv.mean(axis=0)
         assert x0 < centre[0] < x1 and y0 < centre[1] < y1

@@ -155,7 +155,7 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
     for f in faces:
         r = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, contour="fixed", prior=name,
                           lambda_t=lam)
-        h = np.array(r.cost_history)
+        h = np.array(r.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])
         assert r.mse_px2 < 4.0  # noise floor about 2 px²
         if name in ("normals", "normals-hinge"):
@@ -172,11 +172,12 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
         cont = fit_landmarks(f.landmarks, scheme, model, lambda_floor=1.0, **kw)
         start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
         assert cont.e_flip == 0
-        assert start / 30.0 * (1.0 - 1e-9) <= cont.lambda_t_effective <= start * (1.0 + 1e-9)
-        if cont.lambda_t_effective < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
+        assert start / 30.0 * (1.0 - 1e-9) <= cont.diagnostics.lambda_t_effective <= start * (1.0 + 1e-9)
+        if cont.diagnostics.lambda_t_effective < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
             assert cont.mse_px2 < fixed.mse_px2
         same = fit_landmarks(f.landmarks, scheme, model, lambda_floor=30.0, **kw)
-        assert same.mse_px2 == fixed.mse_px2 and same.lambda_t_effective == fixed.lambda_t_effective
+        assert same.mse_px2 == fixed.mse_px2
+        assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
 
 
 @pytest.mark.parametrize("field, value", [("prior", "smooth"), ("prior_angle", 0.0), ("prior_angle", 120.0),

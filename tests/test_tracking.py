@@ -122,14 +122,14 @@ def test_guard_accepts_a_good_fit_and_rejects_each_failure(annotated_face):
     guard.record(annotated_face)
     assert guard.rejection(annotated_face) is None
     r = annotated_face.result
-    exploded = replace(r, v_hat=r.v_hat * 20.0)  # the mesh leaves the face box
+    exploded = replace(r, mesh=replace(r.mesh, v_hat=r.mesh.v_hat * 20.0))  # the mesh leaves the face box
     assert guard.rejection(replace(annotated_face, result=exploded)) == "mesh outside the face box"
-    worse = replace(r, reprojection_rmse_px=r.reprojection_rmse_px * 3.0)
+    worse = replace(r, diagnostics=replace(r.diagnostics, reprojection_rmse_px=r.reprojection_rmse_px * 3.0))
     assert guard.rejection(replace(annotated_face, result=worse)) == "fit error"
     # the model points three times as large: the pose camera three times as far (scale / 3)
-    far = replace(r, model_points=r.model_points * 3.0)
+    far = replace(r, mesh=replace(r.mesh, model_points=r.mesh.model_points * 3.0))
     assert guard.rejection(replace(annotated_face, result=far)) == "camera scale"
-    nan = replace(r, v_hat=np.full_like(r.v_hat, np.nan))
+    nan = replace(r, mesh=replace(r.mesh, v_hat=np.full_like(r.mesh.v_hat, np.nan)))
     assert guard.rejection(replace(annotated_face, result=nan)) == "not finite"
     guard.reset()  # no history: only the absolute tests remain
     assert guard.rejection(replace(annotated_face, result=worse)) is None

@@ -35,7 +35,7 @@ def run_face(task):
     def fit(*args, **kwargs):
         r = fit_landmarks(*args, **kwargs)
         out.append((kwargs.get("method"), kind, index, r.warning_codes, [str(w) for w in r.warnings],
-                    r.reprojection_rmse_px / rms_radius(r.landmarks)))
+                    r.reprojection_rmse_px / rms_radius(r.mesh.landmarks)))
         return r
 
     with threadpool_limits(1):

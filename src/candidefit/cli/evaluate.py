@@ -61,9 +61,9 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
             err.print(f"wrote {len(written)} files to {output}")
     if json_out:
         from candidefit.cli.common import print_json
-        from candidefit.fit.result import _clean
+        from candidefit.util.jsonable import to_jsonable
 
-        print_json(_clean(study))
+        print_json(to_jsonable(study))
         return
     typer.echo(study_table(study), nl=False)
 
@@ -174,9 +174,9 @@ def evaluate(
     s = result.summary
     if json_out:
         from candidefit.cli.common import print_json
-        from candidefit.fit.result import _clean
+        from candidefit.util.jsonable import to_jsonable
 
-        print_json(_clean(s))
+        print_json(to_jsonable(s))
         return
     con = Console()
     if not con.is_terminal:

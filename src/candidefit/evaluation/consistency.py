@@ -72,7 +72,7 @@ def head_pose(result) -> tuple[float, float, float]:
     from candidefit.geometry.rotations import euler_from_axis_angle
 
     nan = (float("nan"),) * 3
-    X, x = result.model_points, result.landmarks
+    X, x = result.mesh.model_points, result.mesh.landmarks
     if result.image_size is not None and X is not None and result.focal_length is None:
         try:
             import cv2

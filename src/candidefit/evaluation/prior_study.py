@@ -52,11 +52,11 @@ from candidefit.evaluation.synthetic import (
     max_displacement,
 )
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.result import _clean
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import atomic_write_text
+from candidefit.util.jsonable import to_jsonable
 
 __all__ = [
     "StudyConfig",
@@ -225,7 +225,7 @@ def _run_config(config: StudyConfig) -> dict:
     for face in d["synthetic"]:
         r = fit_landmarks(face.landmarks, d["ibug"], model, image_size=face.image_size,
                           contour=face.contour, **kw)
-        a = similarity_align(r.v_hat[used], face.v_true[used])
+        a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
         vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
         smse.append(r.mse_px2)
         sflip.append(r.e_flip)
@@ -246,7 +246,7 @@ def _run_config(config: StudyConfig) -> dict:
         "synthetic_mse": float(np.mean(smse)),
         "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
         "vertex_mse": float(np.mean(vmse)),
-        "time_ms_median": 1000.0 * float(np.median([r.time_s for r in frontal + cams])),
+        "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
         "wall_s": time.perf_counter() - t0,
     }
 
@@ -389,7 +389,7 @@ def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[
     out.mkdir(parents=True, exist_ok=True)
     written = []
     p = out / "prior_study.json"
-    atomic_write_text(p, json.dumps(_clean(study), indent=1, allow_nan=False) + "\n")
+    atomic_write_text(p, json.dumps(to_jsonable(study), indent=1, allow_nan=False) + "\n")
     written.append(p)
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:

@@ -355,10 +355,11 @@ def _params_of(res) -> dict:
     from candidefit.evaluation.consistency import head_pose
 
     yaw, pitch, roll = head_pose(res)
-    shape = np.full(res.shape.size, np.nan)
-    shape[list(res.estimated_shape)] = res.shape[list(res.estimated_shape)]
-    anim = np.full(res.animation.size, np.nan)
-    anim[list(res.estimated_animation)] = res.animation[list(res.estimated_animation)]
+    p = res.parameters
+    shape = np.full(p.shape.size, np.nan)
+    shape[list(p.estimated_shape)] = p.shape[list(p.estimated_shape)]
+    anim = np.full(p.animation.size, np.nan)
+    anim[list(p.estimated_animation)] = p.animation[list(p.estimated_animation)]
     return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
             "animation": tuple(anim.tolist())}
 
@@ -368,7 +369,7 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
     extra = _params_of(res) if with_params else {}
     if face is not None:
         used = model.used_vertices
-        aligned = similarity_align(res.v_hat[used], face.v_true[used])
+        aligned = similarity_align(res.mesh.v_hat[used], face.v_true[used])
         extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
         extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
         extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
@@ -376,10 +377,11 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
         neutral = similarity_align(model.vertices[used], face.v_true[used])
         extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
     return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
-                     e_flipw=float(res.e_flipw), estimated_animation_units=len(res.estimated_animation),
-                     estimated_shape_units=len(res.estimated_shape),
-                     shape_subsets=len(res.shape_subsets), animation_subsets=len(res.animation_subsets),
-                     time_ms=1000.0 * elapsed, iterations=int(res.iterations),
+                     e_flipw=float(res.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
+                     estimated_shape_units=len(res.parameters.estimated_shape),
+                     shape_subsets=len(res.parameters.shape_subsets),
+                     animation_subsets=len(res.parameters.animation_subsets),
+                     time_ms=1000.0 * elapsed, iterations=int(res.diagnostics.iterations),
                      converged=bool(res.converged), **extra)
 
 

@@ -436,9 +436,10 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
             written.append(fn(s, out / f"{name}.png"))
             plots[name] = f"{name}.png"
     written.append(atomic_write_text(out / "report.md", markdown_report(s, plots, command)))
-    from candidefit.fit.result import _clean
+    from candidefit.util.jsonable import to_jsonable
 
-    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "results.json",
+                                     json.dumps(to_jsonable(s), indent=2, allow_nan=False) + "\n"))
     written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
     return written
 
@@ -680,8 +681,9 @@ def write_muct_report(result, out_dir: str | Path, command: str | None = None) -
     written.append(plot_muct_consistency(s, out / "consistency.png"))
     plots["consistency"] = "consistency.png"
     written.append(atomic_write_text(out / "report.md", muct_markdown_report(s, plots, command)))
-    from candidefit.fit.result import _clean
+    from candidefit.util.jsonable import to_jsonable
 
-    written.append(atomic_write_text(out / "results.json", json.dumps(_clean(s), indent=2, allow_nan=False) + "\n"))
+    written.append(atomic_write_text(out / "results.json",
+                                     json.dumps(to_jsonable(s), indent=2, allow_nan=False) + "\n"))
     written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
     return written

@@ -41,7 +41,7 @@ from candidefit.errors import InputError
 from candidefit.fit import checks
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.options import FitOptions, _options
-from candidefit.fit.result import FitResult
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.solver import _Solver
@@ -219,7 +219,7 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
 
 def landmark_cost(result: FitResult) -> float:
     """``Σ‖v′_I − f‖²`` of a result (the data term of Eq. 10), pixels²."""
-    d = result.projected_landmarks - result.landmarks
+    d = result.mesh.projected_landmarks - result.mesh.landmarks
     return float(np.sum(d * d))
 
 
@@ -314,42 +314,26 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
         g_value, flips, flips_w = setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
     warns, converged = checks.fit_checks(camera, X, f, proj, mse, p, image_size, converged, iterations, numeric)
     ks = setup.n_shape
-    return FitResult(
-        method=method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]",
-        camera=camera,
-        shape=p[:ks].copy(),
-        animation=p[ks:].copy(),
-        shape_names=model.shape_unit_names,
-        animation_names=model.animation_unit_names,
+    parameters = FitParameters.for_model(
+        model, p[:ks].copy(), p[ks:].copy(),
         estimated_shape=tuple(int(i) for i in setup.free if i < ks),
         estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
         non_estimable_shape=setup.shape_split.non_estimable,
         non_estimable_animation=setup.non_estimable_animation,
         shape_subsets=setup.shape_split.subsets,
-        animation_subsets=setup.animation_split.subsets,
-        landmarks=f,
-        projected_landmarks=proj,
-        landmark_indices=setup.point_indices.copy(),
-        e_flip=flips,
-        e_flipw=flips_w,
-        mse_px2=mse,
-        reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
-        prior=g_value,
-        cost_history=tuple(history),
-        iterations=iterations,
-        converged=converged,
-        time_s=time.perf_counter() - t_start,
-        lambda_t=options.lambda_t if method.prior else 0.0,
-        lambda_t_effective=lambda_used,
-        lambda_c=options.lambda_c,
-        v_hat=model.vertices + (setup.basis @ p),
-        triangles=model.triangles,
-        contour=options.contour,
-        fit_warnings=tuple(warns),
-        model_points=X,
-        image_size=image_size,
-        focal_length=options.focal_length,
-    )
+        animation_subsets=setup.animation_split.subsets)
+    diagnostics = FitDiagnostics(
+        mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
+        e_flip=flips, e_flipw=flips_w, prior=g_value, cost_history=tuple(history),
+        iterations=iterations, converged=converged, time_s=time.perf_counter() - t_start,
+        lambda_t=options.lambda_t if method.prior else 0.0, lambda_t_effective=lambda_used,
+        lambda_c=options.lambda_c, contour=options.contour, fit_warnings=tuple(warns))
+    mesh = FitMesh(v_hat=model.vertices + (setup.basis @ p), triangles=model.triangles, model_points=X,
+                   landmarks=f, projected_landmarks=proj, landmark_indices=setup.point_indices.copy())
+    return FitResult(
+        method=method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]",
+        camera=camera, parameters=parameters, diagnostics=diagnostics, mesh=mesh,
+        image_size=image_size, focal_length=options.focal_length)
 
 
 def _solve(setup: FitSetup, f: np.ndarray, options: FitOptions, kind: str, image_size, initial, fixed_shape,

@@ -1,82 +1,188 @@
-"""The result of a fit and its JSON form.
+"""The result of a fit, in groups, and its JSON form.
 
 Data flows one way: landmarks → :func:`candidefit.fit.fitting.fit_landmarks` → :class:`FitResult`
 → outputs (JSON, meshes, overlays, tables).
 
+A :class:`FitResult` holds the fitted ``camera`` (a :class:`~candidefit.geometry.cameras.Camera`)
+and three groups: :attr:`FitResult.parameters` (:class:`FitParameters`: ``s``, ``a``, which were
+estimated, the subsets ``U_k``; addressable by unit name or short id, ``result.parameters["AUV11"]``),
+:attr:`FitResult.diagnostics` (:class:`FitDiagnostics`: errors, ``e_flip``, ``g(T̂)``, how the fit
+went, the settings) and :attr:`FitResult.mesh` (:class:`FitMesh`: ``v̂``, the feature points and
+their fitted model points). ``result.shape``, ``result.animation``, ``result.mse_px2``,
+``result.reprojection_rmse_px``, ``result.e_flip``, ``result.e_flipw`` and ``result.converged``
+are read-only shortcuts into the groups.
+
 What an output should check: :attr:`FitResult.finite` (False: NaN/inf somewhere, the result is
-not usable; a command should report the input as failed), :attr:`FitResult.pose_camera` (None:
-no head pose, then :meth:`FitResult.pose_dict` is None and :meth:`FitResult.camera_vertices`
-raises :class:`~candidefit.errors.FitError`; ``v_hat`` is the mesh in model coordinates), and
-:attr:`FitResult.warnings` (codes in :data:`candidefit.fit.checks.WARNING_CODES`).
+not usable; a command should report the input as failed), :attr:`FitResult.has_pose` (False: no
+head pose, then :meth:`FitResult.estimate_head_pose` raises :class:`~candidefit.errors.FitError`
+saying why, :meth:`FitResult.pose_dict` is None and :meth:`FitResult.camera_vertices` raises;
+``mesh.v_hat`` is the mesh in model coordinates), and :attr:`FitResult.warnings` (codes in
+:data:`candidefit.fit.checks.WARNING_CODES`).
+
+Meshes of a result are written by :mod:`candidefit.io.mesh` (:func:`~candidefit.io.mesh.result_trimesh`,
+:func:`~candidefit.io.mesh.export_result`), a layer above this one.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
-from candidefit.errors import CandidefitError, FitError
-from candidefit.fit.checks import FitWarning, numeric_warnings, pose_checks
+from candidefit.errors import CandidefitError, FitError, InputError
+from candidefit.fit.checks import WARNING_CODES, FitWarning, numeric_warnings, pose_checks
+from candidefit.geometry.cameras import Camera, PinholeCamera, camera_from_dict
+from candidefit.model.candide import CandideModel, _lookup
+from candidefit.util.jsonable import to_jsonable
 
-__all__ = ["FitResult", "FitWarning"]
+__all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitWarning", "to_jsonable"]
+
+#: The warning codes of the head pose (:func:`candidefit.fit.checks.pose_checks`); its
+#: ``numerical_warning`` messages start with :data:`_POSE_NUMERIC_PREFIX`.
+_POSE_CODES = ("no_head_pose", "face_turned_away")
+_POSE_NUMERIC_PREFIX = "head pose: "
 
 
-def _clean(x):
-    """Make ``x`` JSON-able (NumPy to lists, non-finite floats to None)."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
+# ----------------------------------------------------------------------------------------------
+# the groups
+# ----------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
-class FitResult:
-    """A fitted CANDIDE-3 face.
+class FitParameters:
+    """The fitted parameters ``s`` and ``a`` of ``v̂ = v̄ + S·s + A·a`` (Eq. 1), and which were estimated.
+
+    Indexable by unit name or short id: ``parameters["AUV11"]``, ``parameters["FAP3"]``,
+    ``parameters["Head height"]`` (case and white space ignored, as
+    :meth:`~candidefit.model.candide.CandideModel.animation_unit_index`).
 
     Attributes
     ----------
-    method : str
-        The procedure (``DLT-S-lambda``, ``A6-WP``, …).
-    camera : object
-        The fitted camera (``ProjectiveCamera``, ``PinholeCamera`` or ``WeakPerspectiveCamera``
-        from :mod:`candidefit.geometry`); ``camera.project(v)`` maps model vertices to pixels.
     shape, animation : ndarray
         All 14 shape and 65 animation parameters (zeros for those not estimated).
     shape_names, animation_names : tuple of str
+        The model's unit names, in order.
+    shape_ids, animation_ids : tuple of str
+        The model's short unit ids (``AUV11``, ``FAP3``; a shape unit's id is its name).
     estimated_shape, estimated_animation : tuple of int
         Indices of the parameters that were estimated.
     non_estimable_shape, non_estimable_animation : tuple of int
         Indices of the parameters no feature-point vertex depends on.
     shape_subsets, animation_subsets : tuple of tuple of int
         The subsets ``U_k`` used (one subset of everything when subsets are off).
-    landmarks : ndarray (M, 2)
-        The feature points used (pixels).
-    projected_landmarks : ndarray (M, 2)
-        Their fitted model points, projected (pixels).
-    landmark_indices : ndarray (M,)
-        Index of each used feature point in the landmark scheme.
-    e_flip : int
-        Triangles turned by more than 90° from the neutral model.
-    e_flipw : float
-        Summed area of those triangles (model units²).
+    """
+
+    shape: np.ndarray
+    animation: np.ndarray
+    shape_names: tuple[str, ...]
+    animation_names: tuple[str, ...]
+    shape_ids: tuple[str, ...]
+    animation_ids: tuple[str, ...]
+    estimated_shape: tuple[int, ...] = ()
+    estimated_animation: tuple[int, ...] = ()
+    non_estimable_shape: tuple[int, ...] = ()
+    non_estimable_animation: tuple[int, ...] = ()
+    shape_subsets: tuple[tuple[int, ...], ...] = ()
+    animation_subsets: tuple[tuple[int, ...], ...] = ()
+
+    @classmethod
+    def for_model(cls, model: CandideModel, shape: Any, animation: Any, **indices: Any) -> FitParameters:
+        """The parameters ``s`` (shape) and ``a`` (animation) of Eq. 1 for ``model``, names and ids
+        taken from it.
+
+        Parameters
+        ----------
+        model : CandideModel
+        shape, animation : array_like
+            ``model.n_shape_units`` and ``model.n_animation_units`` values.
+        **indices
+            ``estimated_shape``, ``estimated_animation``, ``non_estimable_shape``,
+            ``non_estimable_animation``, ``shape_subsets``, ``animation_subsets`` (see the class).
+
+        Returns
+        -------
+        FitParameters
+        """
+        return cls(np.asarray(shape, dtype=float), np.asarray(animation, dtype=float),
+                   model.shape_unit_names, model.animation_unit_names,
+                   model.shape_unit_ids, model.animation_unit_ids, **indices)
+
+    def shape_index(self, key: str) -> int:
+        """Index of the shape unit named ``key`` (name or short id, case and spaces ignored).
+
+        Raises
+        ------
+        InputError
+            When no shape unit has that name (the message names ``key``).
+        """
+        return _lookup(key, self.shape_names, self.shape_ids, "shape unit")
+
+    def animation_index(self, key: str) -> int:
+        """Index of the animation unit named ``key`` (``AUV11``, ``FAP 3`` or its full name).
+
+        Raises
+        ------
+        InputError
+            When no animation unit has that name (the message names ``key``).
+        """
+        return _lookup(key, self.animation_names, self.animation_ids, "animation unit")
+
+    def __getitem__(self, key: str) -> float:
+        """The value of the unit ``key``: an animation unit (``a_i``) or a shape unit (``s_i``)
+        by name or short id.
+
+        Raises
+        ------
+        KeyError
+            When ``key`` is neither (the message names it).
+        """
+        if not isinstance(key, str):
+            raise KeyError(f"parameter keys are unit names or short ids (str), got {key!r}")
+        try:
+            return float(self.animation[self.animation_index(key)])
+        except InputError:
+            pass
+        try:
+            return float(self.shape[self.shape_index(key)])
+        except InputError:
+            raise KeyError(f"unknown parameter {key!r}: neither an animation unit (ids "
+                           f"{', '.join(self.animation_ids[:4])}, ...) nor a shape unit "
+                           f"({', '.join(self.shape_ids[:2])}, ...)") from None
+
+    def __contains__(self, key: object) -> bool:
+        try:
+            self[key]  # type: ignore[index]
+        except KeyError:
+            return False
+        return True
+
+    def shape_dict(self) -> dict[str, float]:
+        """Shape parameters by unit name."""
+        return {n: float(v) for n, v in zip(self.shape_names, self.shape, strict=True)}
+
+    def animation_dict(self) -> dict[str, float]:
+        """Animation parameters by unit name."""
+        return {n: float(v) for n, v in zip(self.animation_names, self.animation, strict=True)}
+
+
+@dataclass(frozen=True, eq=False)
+class FitDiagnostics:
+    """How well and how the fit went, and the settings it ran with.
+
+    Attributes
+    ----------
     mse_px2 : float
         The paper's MSE: mean squared 2D distance between feature points and projected model
         points (pixels²).
     reprojection_rmse_px : float
         ``sqrt(mse_px2)``.
+    e_flip : int
+        Triangles turned by more than 90° from the neutral model.
+    e_flipw : float
+        Summed area of those triangles (model units²).
     prior : float
         ``g(T̂)`` (Eq. 9) at the solution.
     cost_history : tuple of float
@@ -91,119 +197,241 @@ class FitResult:
     lambda_t_effective : float
         The prior weight actually used (``λ_t`` scaled to the face size, see
         :func:`candidefit.fit.fitting.effective_lambda`).
+    contour : str
+        ``"fixed"`` or ``"dynamic"``.
     fit_warnings : tuple of FitWarning
-        The warnings of the fit itself (see :attr:`warnings`, which adds the head pose's).
-    v_hat : ndarray (N, 3)
-        Deformed model ``v̂ = v̄ + S·s + A·a`` (model coordinates).
-    triangles : ndarray (T, 3)
-    model_points : ndarray (M, 3)
-        The fitted model points of the feature points (vertices, or points on outline edges for
-        dynamic contour points), model coordinates.
-    image_size : (int, int) or None
-    focal_length : float or None
-        The focal length the user gave, if any (pixels).
+        The warnings of the fit itself (:attr:`FitResult.warnings` adds the head pose's).
     """
 
-    method: str
-    camera: object
-    shape: np.ndarray
-    animation: np.ndarray
-    shape_names: tuple[str, ...]
-    animation_names: tuple[str, ...]
-    estimated_shape: tuple[int, ...]
-    estimated_animation: tuple[int, ...]
-    non_estimable_shape: tuple[int, ...]
-    non_estimable_animation: tuple[int, ...]
-    shape_subsets: tuple[tuple[int, ...], ...]
-    animation_subsets: tuple[tuple[int, ...], ...]
-    landmarks: np.ndarray
-    projected_landmarks: np.ndarray
-    landmark_indices: np.ndarray
-    e_flip: int
-    e_flipw: float
     mse_px2: float
     reprojection_rmse_px: float
+    e_flip: int
+    e_flipw: float
     prior: float
     cost_history: tuple[float, ...]
     iterations: int
     converged: bool
     time_s: float
     lambda_t: float
-    lambda_c: float
     lambda_t_effective: float
-    v_hat: np.ndarray = field(repr=False)
-    triangles: np.ndarray = field(repr=False)
+    lambda_c: float
     contour: str = "fixed"
     fit_warnings: tuple[FitWarning, ...] = ()
-    model_points: np.ndarray | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class FitMesh:
+    """The fitted mesh and the feature points it was fitted to.
+
+    Attributes
+    ----------
+    v_hat : ndarray (N, 3)
+        Deformed model ``v̂ = v̄ + S·s + A·a`` (Eq. 1, model coordinates).
+    triangles : ndarray (T, 3)
+    model_points : ndarray (M, 3) or None
+        The fitted model points of the feature points (vertices, or points on outline edges for
+        dynamic contour points), model coordinates.
+    landmarks : ndarray (M, 2)
+        The feature points used (pixels).
+    projected_landmarks : ndarray (M, 2)
+        Their fitted model points, projected (pixels).
+    landmark_indices : ndarray (M,)
+        Index of each used feature point in the landmark scheme.
+    """
+
+    v_hat: np.ndarray = field(repr=False)
+    triangles: np.ndarray = field(repr=False)
+    model_points: np.ndarray | None = field(repr=False)
+    landmarks: np.ndarray = field(repr=False)
+    projected_landmarks: np.ndarray = field(repr=False)
+    landmark_indices: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class _HeadPose:
+    """The outcome of :meth:`FitResult.estimate_head_pose`: the pose camera or why there is none,
+    and the RuntimeWarning messages of the estimate."""
+
+    camera: PinholeCamera | None
+    error: str | None
+    numeric: tuple[str, ...] = ()
+
+
+def _own_pose_camera(camera: Camera) -> PinholeCamera | None:
+    """The camera's own head pose: a calibrated pinhole camera is its own pose, the others have none."""
+    return camera if isinstance(camera, PinholeCamera) else None
+
+
+# ----------------------------------------------------------------------------------------------
+# the result
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """A fitted CANDIDE-3 face.
+
+    Attributes
+    ----------
+    method : str
+        The procedure (``DLT-S-lambda``, ``A6-WP``, …).
+    camera : Camera
+        The fitted camera (a :class:`~candidefit.geometry.cameras.Camera`: projective, pinhole or
+        weak perspective); ``camera.project(v)`` maps model vertices to pixels.
+    parameters : FitParameters
+        ``s``, ``a``, which were estimated, the subsets ``U_k``.
+    diagnostics : FitDiagnostics
+        Errors, ``e_flip``, ``g(T̂)``, iterations, settings, the fit's warnings.
+    mesh : FitMesh
+        ``v̂``, triangles, the feature points and their fitted model points.
+    image_size : (int, int) or None
+        The image's ``(width, height)``, if known.
+    focal_length : float or None
+        The focal length the user gave, if any (pixels).
+    """
+
+    method: str
+    camera: Camera
+    parameters: FitParameters
+    diagnostics: FitDiagnostics
+    mesh: FitMesh
     image_size: tuple[int, int] | None = None
     focal_length: float | None = None
+    #: filled by the first :meth:`estimate_head_pose` (this object's own memo, not a module cache)
+    _head_pose: _HeadPose | None = field(default=None, init=False, repr=False)
 
-    # --- derived outputs ----------------------------------------------------------------------
-    @cached_property
-    def _pose(self) -> tuple:
-        """(pose camera or None, why there is none, RuntimeWarning messages of the estimate)."""
-        from candidefit.geometry.cameras import PinholeCamera
+    # --- shortcuts into the groups ------------------------------------------------------------
+    @property
+    def shape(self) -> np.ndarray:
+        """``parameters.shape``: all shape parameters ``s``."""
+        return self.parameters.shape
+
+    @property
+    def animation(self) -> np.ndarray:
+        """``parameters.animation``: all animation parameters ``a``."""
+        return self.parameters.animation
+
+    @property
+    def mse_px2(self) -> float:
+        """``diagnostics.mse_px2``: the paper's MSE (pixels²)."""
+        return self.diagnostics.mse_px2
+
+    @property
+    def reprojection_rmse_px(self) -> float:
+        """``diagnostics.reprojection_rmse_px``: ``sqrt(mse_px2)``."""
+        return self.diagnostics.reprojection_rmse_px
+
+    @property
+    def e_flip(self) -> int:
+        """``diagnostics.e_flip``: triangles turned by more than 90°."""
+        return self.diagnostics.e_flip
+
+    @property
+    def e_flipw(self) -> float:
+        """``diagnostics.e_flipw``: their summed area."""
+        return self.diagnostics.e_flipw
+
+    @property
+    def converged(self) -> bool:
+        """``diagnostics.converged``."""
+        return self.diagnostics.converged
+
+    # --- head pose ----------------------------------------------------------------------------
+    def _pose_state(self) -> _HeadPose:
+        """The head-pose outcome, computed on the first call and kept on this object."""
+        if self._head_pose is None:
+            object.__setattr__(self, "_head_pose", self._compute_head_pose())
+        return self._head_pose  # type: ignore[return-value]
+
+    def _compute_head_pose(self) -> _HeadPose:
+        own = _own_pose_camera(self.camera)
+        if own is not None:
+            return _HeadPose(own, None)
+        if not self.finite:
+            return _HeadPose(None, "the fit is not finite")
+        if self.mesh.model_points is None:
+            return _HeadPose(None, "the result has no fitted model points")
         from candidefit.geometry.estimation import estimate_pinhole
 
-        if isinstance(self.camera, PinholeCamera):
-            return self.camera, None, []
-        if not self.finite:
-            return None, "the fit is not finite", []
+        landmarks, X = self.mesh.landmarks, self.mesh.model_points
         if self.image_size is not None:
             w, h = self.image_size
             pp = ((w - 1) / 2.0, (h - 1) / 2.0)
             f = self.focal_length or float(max(w, h))
         else:  # no image: assume a face that fills about a quarter of the frame, centred
-            pp = tuple(self.landmarks.mean(axis=0))
-            f = self.focal_length or 4.0 * float(np.ptp(self.landmarks, axis=0).max())
+            pp = tuple(landmarks.mean(axis=0))
+            f = self.focal_length or 4.0 * float(np.ptp(landmarks, axis=0).max())
         numeric: list[str] = []
         try:
             with numeric_warnings(numeric):
-                cam = estimate_pinhole(self.model_points, self.landmarks, focal_length=f, principal_point=pp)
-        except (CandidefitError, np.linalg.LinAlgError, ValueError) as exc:  # degenerate: no pose; the fit stands
-            depth = float(np.ptp(self.model_points[:, 2]))
-            return None, (f"a pinhole camera of focal length {f:.4g} px does not fit the fitted model points "
-                          f"(depth extent {depth:.3g} model units; the neutral face's feature points span about 0.5): {exc}"), numeric
-        return cam, None, numeric
+                cam = estimate_pinhole(X, landmarks, focal_length=f, principal_point=pp)
+        except (CandidefitError, np.linalg.LinAlgError) as exc:  # degenerate: no pose; the fit stands
+            depth = float(np.ptp(X[:, 2]))
+            return _HeadPose(None, (f"a pinhole camera of focal length {f:.4g} px does not fit the fitted model "
+                                    f"points (depth extent {depth:.3g} model units; the neutral face's feature "
+                                    f"points span about 0.5): {exc}"), tuple(numeric))
+        return _HeadPose(cam, None, tuple(numeric))
 
-    @property
-    def pose_camera(self):
-        """The calibrated pinhole camera that gives the head pose, or None.
+    def estimate_head_pose(self) -> PinholeCamera:
+        """The calibrated pinhole camera that gives the head pose.
 
         For a pinhole fit, the camera itself. Otherwise a rigid pinhole pose fitted to the fitted
-        model points and the feature points (:func:`candidefit.geometry.estimation.estimate_pinhole`), with
-        the given focal length, or ``max(width, height)`` of the image when none was given
-        (about a 53° field of view), and the principal point at the image centre. A general
-        projective camera's own RQ decomposition is no head pose: its 11 degrees of freedom
-        absorb shape and can mirror depth (it is still in ``camera`` of :meth:`to_dict`).
-        None when no pose can be found (:attr:`pose_error` says why; :attr:`warnings` has a
-        ``no_head_pose`` entry).
+        model points and the feature points (nonlinear,
+        :func:`candidefit.geometry.estimation.estimate_pinhole`), with the given focal length,
+        or ``max(width, height)`` of the image when none was given (about a 53° field of view),
+        and the principal point at the image centre. A general projective camera's own RQ
+        decomposition is no head pose: its 11 degrees of freedom absorb shape and can mirror
+        depth (it is still in ``camera`` of :meth:`to_dict`).
+
+        The estimate runs once per result: the outcome (camera or failure) is kept on this
+        object, and :attr:`has_pose`, :attr:`pose_camera`, :attr:`pose_error`,
+        :meth:`pose_dict`, :attr:`warnings` and :meth:`to_dict` use it.
+
+        Returns
+        -------
+        PinholeCamera
+
+        Raises
+        ------
+        FitError
+            When there is no head pose: the fit is not finite, or the pinhole fit raised a
+            :class:`~candidefit.errors.CandidefitError` or ``numpy.linalg.LinAlgError``
+            (the message says which and why; :attr:`warnings` has a ``no_head_pose`` entry).
         """
-        return self._pose[0]
+        state = self._pose_state()
+        if state.camera is None:
+            raise FitError(f"no head pose: {state.error}")
+        return state.camera
+
+    @property
+    def pose_camera(self) -> PinholeCamera | None:
+        """The head pose's camera (:meth:`estimate_head_pose`, run once), or None when there is none."""
+        return self._pose_state().camera
 
     @property
     def pose_error(self) -> str | None:
-        """Why there is no head pose (None when there is one)."""
-        return self._pose[1]
+        """Why there is no head pose (None when there is one); runs :meth:`estimate_head_pose` once."""
+        return self._pose_state().error
 
     @property
     def has_pose(self) -> bool:
-        """Whether a head pose was found (:attr:`pose_camera` is not None)."""
-        return self._pose[0] is not None
+        """Whether a head pose was found; runs :meth:`estimate_head_pose` once."""
+        return self._pose_state().camera is not None
 
     def pose_dict(self) -> dict | None:
         """Head pose of :attr:`pose_camera` (yaw/pitch/roll degrees, rotation, translation,
-        focal length), or None when there is no head pose."""
+        focal length), or None when there is no head pose; runs :meth:`estimate_head_pose` once."""
         cam = self.pose_camera
         return None if cam is None else cam.pose_dict()
 
     @cached_property
     def warnings(self) -> tuple[FitWarning, ...]:
-        """Every warning: the fit's (:attr:`fit_warnings`) and the head pose's (``no_head_pose``,
-        ``face_turned_away``), each a :class:`~candidefit.fit.checks.FitWarning` ``"code: message"``
-        with a code of :data:`~candidefit.fit.checks.WARNING_CODES`. Estimates the head pose."""
-        return tuple(self.fit_warnings) + tuple(pose_checks(self.pose_dict(), self.pose_error, self._pose[2]))
+        """Every warning: the fit's (``diagnostics.fit_warnings``) and the head pose's
+        (``no_head_pose``, ``face_turned_away``), each a :class:`~candidefit.fit.checks.FitWarning`
+        ``"code: message"`` with a code of :data:`~candidefit.fit.checks.WARNING_CODES`.
+        Runs :meth:`estimate_head_pose` once."""
+        state = self._pose_state()
+        return tuple(self.diagnostics.fit_warnings) + tuple(pose_checks(self.pose_dict(), state.error,
+                                                                        list(state.numeric)))
 
     @property
     def warning_codes(self) -> tuple[str, ...]:
@@ -219,21 +447,22 @@ class FitResult:
             P = np.asarray(self.camera.matrix, dtype=float)
         except Exception:  # noqa: BLE001 - a camera that cannot form its matrix is not finite
             return False
-        arrays = (P, self.shape, self.animation, self.v_hat, self.projected_landmarks,
+        arrays = (P, self.shape, self.animation, self.mesh.v_hat, self.mesh.projected_landmarks,
                   [self.mse_px2, self.reprojection_rmse_px])
         return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
 
+    # --- derived outputs ----------------------------------------------------------------------
     def shape_dict(self) -> dict[str, float]:
         """Shape parameters by unit name."""
-        return {n: float(v) for n, v in zip(self.shape_names, self.shape)}
+        return self.parameters.shape_dict()
 
     def animation_dict(self) -> dict[str, float]:
         """Animation parameters by unit name."""
-        return {n: float(v) for n, v in zip(self.animation_names, self.animation)}
+        return self.parameters.animation_dict()
 
     def projected_vertices(self) -> np.ndarray:
         """All model vertices projected to the image (N, 2), pixels."""
-        return self.camera.project(self.v_hat)
+        return self.camera.project(self.mesh.v_hat)
 
     def camera_vertices(self) -> np.ndarray:
         """The deformed mesh in camera coordinates (N, 3): ``R·v̂ + t`` of the head pose's
@@ -250,46 +479,201 @@ class FitResult:
         cam = self.pose_camera
         if cam is None:
             raise FitError(f"no head pose, so no mesh in camera coordinates: {self.pose_error}")
-        return self.v_hat @ cam.R.T + cam.t
+        return self.mesh.v_hat @ cam.R.T + cam.t
 
+    def mesh_vertices(self) -> np.ndarray:
+        """The mesh as written to files (N, 3): :meth:`camera_vertices` when there is a head
+        pose, else ``mesh.v_hat`` (model coordinates). Runs :meth:`estimate_head_pose` once."""
+        return self.camera_vertices() if self.has_pose else self.mesh.v_hat
+
+    # --- JSON ---------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """The JSON form (plain types only)."""
-        cam = self.camera.to_dict()
-        pose = self.pose_dict()
+        """The JSON form (plain types only; non-finite values are None)."""
+        p, g, m = self.parameters, self.diagnostics, self.mesh
         d = {
             "method": self.method,
-            "camera": cam,
-            "pose": pose,
+            "camera": self.camera.to_dict(),
+            "pose": self.pose_dict(),
             "shape": self.shape_dict(),
             "animation": self.animation_dict(),
             "estimable": {
-                "shape": [self.shape_names[i] for i in self.estimated_shape],
-                "animation": [self.animation_names[i] for i in self.estimated_animation],
-                "non_estimable_shape": [self.shape_names[i] for i in self.non_estimable_shape],
-                "non_estimable_animation": [self.animation_names[i] for i in self.non_estimable_animation],
+                "shape": [p.shape_names[i] for i in p.estimated_shape],
+                "animation": [p.animation_names[i] for i in p.estimated_animation],
+                "non_estimable_shape": [p.shape_names[i] for i in p.non_estimable_shape],
+                "non_estimable_animation": [p.animation_names[i] for i in p.non_estimable_animation],
             },
             "subsets": {
-                "shape": [[self.shape_names[i] for i in U] for U in self.shape_subsets],
-                "animation": [[self.animation_names[i] for i in U] for U in self.animation_subsets],
+                "shape": [[p.shape_names[i] for i in U] for U in p.shape_subsets],
+                "animation": [[p.animation_names[i] for i in U] for U in p.animation_subsets],
             },
-            "e_flip": int(self.e_flip),
-            "e_flipw": float(self.e_flipw),
-            "mse_px2": float(self.mse_px2),
-            "reprojection_rmse_px": float(self.reprojection_rmse_px),
-            "prior": float(self.prior),
-            "landmark_indices": self.landmark_indices,
-            "landmarks": self.landmarks,
-            "projected_landmarks": self.projected_landmarks,
-            "cost_history": list(self.cost_history),
-            "iterations": int(self.iterations),
-            "converged": bool(self.converged),
-            "time_s": float(self.time_s),
-            "lambda_t": float(self.lambda_t),
-            "lambda_t_effective": float(self.lambda_t_effective),
-            "lambda_c": float(self.lambda_c),
-            "contour": self.contour,
+            "e_flip": int(g.e_flip),
+            "e_flipw": float(g.e_flipw),
+            "mse_px2": float(g.mse_px2),
+            "reprojection_rmse_px": float(g.reprojection_rmse_px),
+            "prior": float(g.prior),
+            "landmark_indices": m.landmark_indices,
+            "landmarks": m.landmarks,
+            "projected_landmarks": m.projected_landmarks,
+            "cost_history": list(g.cost_history),
+            "iterations": int(g.iterations),
+            "converged": bool(g.converged),
+            "time_s": float(g.time_s),
+            "lambda_t": float(g.lambda_t),
+            "lambda_t_effective": float(g.lambda_t_effective),
+            "lambda_c": float(g.lambda_c),
+            "contour": g.contour,
             "finite": self.finite,
             "warnings": [str(w) for w in self.warnings],
             "warning_codes": list(self.warning_codes),
+            # additions for from_dict
+            "model_points": m.model_points,
+            "image_size": None if self.image_size is None else list(self.image_size),
+            "focal_length": self.focal_length,
         }
-        return _clean(d)
+        return to_jsonable(d)
+
+    @classmethod
+    def from_dict(cls, d: Mapping, model: CandideModel | None = None, face: int = 0) -> FitResult:
+        """Reload a result from its JSON form: :meth:`to_dict`, or a ``NAME.json`` of ``candidefit fit``.
+
+        The parameters, camera (:func:`~candidefit.geometry.cameras.camera_from_dict`),
+        diagnostics, feature points, head pose and warnings come from ``d``; the mesh ``v̂`` is
+        rebuilt from ``model`` (Eq. 1, :meth:`~candidefit.model.candide.CandideModel.deform`).
+        ``None`` (a non-finite value in JSON) becomes NaN. ``from_dict(r.to_dict()).to_dict()``
+        equals ``r.to_dict()``.
+
+        Parameters
+        ----------
+        d : mapping
+            A result's JSON object, or a file's object with a ``faces`` list (then face ``face``).
+        model : CandideModel, optional
+            The model the result was fitted with (default:
+            :func:`candidefit.model.lookup.load_model`); its unit names must be those of ``d``.
+        face : int
+            Which face of a ``faces`` list.
+
+        Returns
+        -------
+        FitResult
+
+        Raises
+        ------
+        InputError
+            On a missing key, a bad value, a face index out of range, or units that are not the
+            model's (the message names the key).
+        """
+        d = _face_dict(d, face)
+        if model is None:
+            from candidefit.model.lookup import load_model
+
+            model = load_model()
+        try:
+            return _result_from_dict(cls, d, model)
+        except KeyError as exc:
+            raise InputError(f"the result lacks the key {exc.args[0]!r}", param="d") from None
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"bad value in the result: {exc}", param="d") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# from_dict helpers
+# ----------------------------------------------------------------------------------------------
+
+def _face_dict(d: Any, face: int) -> Mapping:
+    if not isinstance(d, Mapping):
+        raise InputError(f"d must be a mapping (a result's JSON object), got {type(d).__name__}", param="d")
+    if "faces" not in d:
+        return d
+    faces = d["faces"]
+    if not isinstance(faces, list) or not -len(faces) <= face < len(faces):
+        n = len(faces) if isinstance(faces, list) else 0
+        raise InputError(f"face {face} asked for, but the result has {n} face(s)", param="face")
+    return faces[face]
+
+
+def _floats(values: Any, shape: tuple | None = None, name: str = "") -> np.ndarray:
+    """JSON numbers (None = NaN) as a float array of the given shape."""
+    a = np.array(values if values is not None else [], dtype=object)
+    a = np.where(a == None, np.nan, a).astype(float)  # noqa: E711 - elementwise None test
+    if shape is not None and a.shape != shape and not (a.size == 0 and 0 in shape):
+        raise InputError(f"{name} must have shape {shape}, got {a.shape}", param="d")
+    return a.reshape(shape) if shape is not None else a
+
+
+def _float(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _by_name(values: Mapping, names: tuple[str, ...], what: str) -> np.ndarray:
+    if tuple(values) != tuple(names):
+        raise InputError(f"the result's {what} units are not the model's ({len(values)} given, the model has "
+                         f"{len(names)}; pass the model it was fitted with)", param="model")
+    return _floats(list(values.values()), (len(names),), what)
+
+
+def _split_warnings(strings: list) -> tuple[tuple[FitWarning, ...], _HeadPose | None, tuple[str, ...]]:
+    """The fit's warnings, the head pose's failure (or None) and its numeric messages, from
+    ``to_dict()["warnings"]`` (the fit's first, then the head pose's)."""
+    warns = []
+    for s in strings:
+        code, _, message = str(s).partition(": ")
+        if code not in WARNING_CODES:
+            raise InputError(f"unknown warning code {code!r} in warnings", param="d")
+        warns.append(FitWarning(code, message))
+
+    def is_pose(w: FitWarning) -> bool:
+        return w.code in _POSE_CODES or (w.code == "numerical_warning"
+                                         and w.message.startswith(_POSE_NUMERIC_PREFIX))
+
+    k = len(warns)
+    while k > 0 and is_pose(warns[k - 1]):
+        k -= 1
+    pose = warns[k:]
+    numeric = tuple(m for w in pose if w.code == "numerical_warning"
+                    for m in w.message[len(_POSE_NUMERIC_PREFIX):].split("; "))
+    failed = next((_HeadPose(None, w.message, numeric) for w in pose if w.code == "no_head_pose"), None)
+    return tuple(warns[:k]), failed, numeric
+
+
+def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:
+    idx_s, idx_a = model.shape_unit_index, model.animation_unit_index
+    est, sub = d["estimable"], d["subsets"]
+    shape = _by_name(d["shape"], model.shape_unit_names, "shape")
+    animation = _by_name(d["animation"], model.animation_unit_names, "animation")
+    parameters = FitParameters.for_model(
+        model, shape, animation,
+        estimated_shape=tuple(idx_s(n) for n in est["shape"]),
+        estimated_animation=tuple(idx_a(n) for n in est["animation"]),
+        non_estimable_shape=tuple(idx_s(n) for n in est["non_estimable_shape"]),
+        non_estimable_animation=tuple(idx_a(n) for n in est["non_estimable_animation"]),
+        shape_subsets=tuple(tuple(idx_s(n) for n in U) for U in sub["shape"]),
+        animation_subsets=tuple(tuple(idx_a(n) for n in U) for U in sub["animation"]))
+    fit_warnings, failed, numeric = _split_warnings(d["warnings"])
+    diagnostics = FitDiagnostics(
+        mse_px2=_float(d["mse_px2"]), reprojection_rmse_px=_float(d["reprojection_rmse_px"]),
+        e_flip=int(d["e_flip"]), e_flipw=_float(d["e_flipw"]), prior=_float(d["prior"]),
+        cost_history=tuple(_float(c) for c in d["cost_history"]), iterations=int(d["iterations"]),
+        converged=bool(d["converged"]), time_s=_float(d["time_s"]), lambda_t=_float(d["lambda_t"]),
+        lambda_t_effective=_float(d["lambda_t_effective"]), lambda_c=_float(d["lambda_c"]),
+        contour=str(d["contour"]), fit_warnings=fit_warnings)
+    landmarks = _floats(d["landmarks"], None, "landmarks").reshape(-1, 2)
+    n = len(landmarks)
+    points = d.get("model_points")
+    mesh = FitMesh(
+        v_hat=model.deform(shape, animation), triangles=model.triangles,
+        model_points=None if points is None else _floats(points, (n, 3), "model_points"),
+        landmarks=landmarks, projected_landmarks=_floats(d["projected_landmarks"], (n, 2), "projected_landmarks"),
+        landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
+    size = d.get("image_size")
+    focal = d.get("focal_length")
+    result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
+                 image_size=None if size is None else (int(size[0]), int(size[1])),
+                 focal_length=None if focal is None else float(focal))
+    pose = d["pose"]
+    state = failed if pose is None else _HeadPose(camera_from_dict(pose), None, numeric)  # type: ignore[arg-type]
+    if state is None:  # no pose and no no_head_pose warning: an older file; say so
+        state = _HeadPose(None, "no head pose in the saved result", numeric)
+    object.__setattr__(result, "_head_pose", state)
+    return result

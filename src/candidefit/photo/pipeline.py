@@ -34,7 +34,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import FitOptions
-from candidefit.fit.result import FitResult, _clean
+from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
@@ -47,6 +47,7 @@ from candidefit.util.atomic import (
     temp_path,
 )
 from candidefit.util.files import DEFAULT_MAX_PIXELS
+from candidefit.util.jsonable import to_jsonable
 from candidefit.util.signals import signals_deferred
 
 __all__ = [
@@ -120,7 +121,7 @@ class FaceFit:
         fitted positions (the rows ``landmark_indices`` of the scheme).
         """
         d = self.result.to_dict()
-        d.update(_clean({
+        d.update(to_jsonable({
             "box": list(self.box),
             "confidence": self.confidence,
             "scheme": self.scheme,
@@ -161,7 +162,7 @@ class ImageFit:
 
     def to_dict(self) -> dict[str, Any]:
         """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``."""
-        return _clean({
+        return to_jsonable({
             "image": self.source,
             "image_size": list(self.image_size),
             "n_detected": self.n_detected,
@@ -454,9 +455,9 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
         raise InputError("no image to draw the overlay on")
     for face in fit.faces:  # a few faces per image
         r = face.result
-        edges = mesh_edges(model.triangles if model is not None else r.triangles)
-        t = thickness if thickness is not None else _face_thickness(out.shape, r.landmarks)
-        out = draw_overlay(out, r.projected_vertices(), edges, r.landmarks, r.projected_landmarks,
+        edges = mesh_edges(model.triangles if model is not None else r.mesh.triangles)
+        t = thickness if thickness is not None else _face_thickness(out.shape, r.mesh.landmarks)
+        out = draw_overlay(out, r.projected_vertices(), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
                            thickness=t)
     return out
 
@@ -483,7 +484,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     name : str, optional
         File stem; default the image file's stem (``'landmarks'`` without an image file).
     model : CandideModel, optional
-        Triangles for the overlay and meshes (default: the result's).
+        Triangles for the overlay (default: the result's; the meshes are the result's own,
+        :func:`candidefit.io.mesh.result_mesh_bytes`).
     meshes : sequence of str
         Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`); a
         face without a head pose gets none (its JSON warnings say why).
@@ -502,7 +504,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     InputError
         A file cannot be written (naming it); nothing of this set is left.
     """
-    from candidefit.io.mesh import mesh_bytes
+    from candidefit.io.mesh import result_mesh_bytes
     from candidefit.photo.imaging import encode_image
 
     out_dir = Path(out_dir)
@@ -523,11 +525,9 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
             r = face.result
             if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
                 continue
-            tri = model.triangles if model is not None else r.triangles
-            vertices = r.camera_vertices()
             for ext in meshes:
                 fname = f"{stem}_face{k}.{ext}"
-                _write_bytes(files.temp(fname), mesh_bytes(vertices, tri, ext, path=out_dir / fname),
+                _write_bytes(files.temp(fname), result_mesh_bytes(r, ext, path=out_dir / fname),
                              out_dir / fname)
                 outputs["meshes"].append(str(out_dir / fname))
         d = fit.to_dict()
@@ -670,7 +670,7 @@ class WarmStartGuard:
     def record(self, face: FaceFit) -> None:
         """Remember an accepted frame's relative error and camera scale."""
         r = face.result
-        rho = _feature_radius(r.landmarks)
+        rho = _feature_radius(r.mesh.landmarks)
         scale = camera_scale(r)
         if rho > 0 and math.isfinite(r.reprojection_rmse_px):
             self._errors = (self._errors + [r.reprojection_rmse_px / rho])[-self.history:]
@@ -690,7 +690,7 @@ class WarmStartGuard:
         scale = camera_scale(r)
         if not (np.all(np.isfinite(verts)) and math.isfinite(r.reprojection_rmse_px)) or scale is None:
             return "not finite"
-        rho = _feature_radius(r.landmarks)
+        rho = _feature_radius(r.mesh.landmarks)
         if self._errors and r.reprojection_rmse_px / max(rho, 1e-12) > \
                 self.error_factor * float(np.median(self._errors)) + self.error_slack:
             return "fit error"
@@ -917,7 +917,7 @@ class TrackResult:
     def summary(self) -> dict[str, Any]:
         """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), ``complete``,
         ``interrupted_by``, shared shape, files, warnings."""
-        return _clean({"frames": self.n_frames, "frames_with_face": self.n_found,
+        return to_jsonable({"frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
                        "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
@@ -1156,8 +1156,8 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
     if face is None:
         return frame
     r = face.result
-    v = r.v_hat
+    v = r.mesh.v_hat
     if animation is not None:
         v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
     pts = r.camera.project(v)
-    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.landmarks, r.projected_landmarks)
+    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)

@@ -1,0 +1,277 @@
+"""FitResult: its groups, parameters by short id, the explicit head pose, the JSON round trip,
+``to_jsonable`` and mesh export of a result."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from candidefit import geometry as cams
+from candidefit.errors import FitError, InputError
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
+from candidefit.fit.schemes import get_scheme
+from candidefit.util.jsonable import to_jsonable
+
+POSE = (20.0, -10.0, 5.0)
+F_PX = 900.0
+SIZE = (640, 480)
+# a face with a known expression: jaw drop AUV11, lip stretcher AUV2 (FAP-free ids), brow lowerer
+TRUE_ANIMATION = {"AUV11": 0.3, "AUV2": 0.2, "AUV3": -0.15}
+TRUE_SHAPE = {"Eyes vertical position": 0.04, "Mouth vertical position": -0.03}
+
+
+@pytest.fixture(scope="module")
+def truth(model):
+    a = np.zeros(model.n_animation_units)
+    for k, v in TRUE_ANIMATION.items():
+        a[model.animation_unit_index(k)] = v
+    s = np.zeros(model.n_shape_units)
+    for k, v in TRUE_SHAPE.items():
+        s[model.shape_unit_index(k)] = v
+    cam = cams.PinholeCamera.for_image(cams.axis_angle_from_euler(*POSE), [0.05, -0.1, 8.0], F_PX, *SIZE)
+    return s, a, model.deform(s, a), cam
+
+
+def _landmarks(scheme, cam, v):
+    f = np.full((scheme.n_points, 2), np.nan)
+    f[scheme.point_indices] = cam.project(v)[scheme.vertex_indices]
+    return f
+
+
+@pytest.fixture(scope="module")
+def exact(model, truth):
+    """A noise-free fit of every unit on every vertex (pinhole, known focal length): exact."""
+    s, a, v, cam = truth
+    scheme = get_scheme("all", model)
+    return fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT", camera="pinhole",
+                         focal_length=F_PX, image_size=SIZE, max_iterations=400, tol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def fits(model, truth):
+    """A projective, a weak-perspective and a pinhole fit of the ibug68 points."""
+    s, a, v, cam = truth
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v) + np.random.default_rng(3).normal(0, 0.4, (68, 2))
+    return {
+        "projective": fit_landmarks(f, scheme, model, image_size=SIZE),
+        "weak": fit_landmarks(f, scheme, model, method="A6-WP", image_size=SIZE),
+        "pinhole": fit_landmarks(f, scheme, model, camera="pinhole", image_size=SIZE),
+    }
+
+
+# --- groups ----------------------------------------------------------------------------------
+
+def test_groups_and_shortcuts(model, fits):
+    r = fits["projective"]
+    assert isinstance(r.parameters, FitParameters) and isinstance(r.diagnostics, FitDiagnostics)
+    assert isinstance(r.mesh, FitMesh) and isinstance(r.camera, cams.Camera)
+    assert r.shape is r.parameters.shape and r.animation is r.parameters.animation
+    assert r.mse_px2 == r.diagnostics.mse_px2 and r.e_flip == r.diagnostics.e_flip
+    assert r.reprojection_rmse_px == pytest.approx(math.sqrt(r.mse_px2))
+    assert r.parameters.animation_ids == model.animation_unit_ids
+    assert r.parameters.shape_names == model.shape_unit_names
+    # the paper's MSE from the mesh group's points
+    d = r.mesh.projected_landmarks - r.mesh.landmarks
+    assert r.mse_px2 == pytest.approx(float(np.mean(np.sum(d * d, axis=1))), rel=1e-12)
+    assert r.mesh.v_hat.shape == (model.n_vertices, 3) and r.mesh.model_points.shape == (r.mesh.landmarks.shape[0], 3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.diagnostics.e_flip = 3
+
+
+# --- parameters by short id ------------------------------------------------------------------
+
+def test_parameters_by_short_id_recover_the_truth(model, exact):
+    assert exact.reprojection_rmse_px < 1e-3
+    p = exact.parameters
+    for key, value in TRUE_ANIMATION.items():
+        assert p[key] == pytest.approx(value, abs=1e-3), key
+        assert p[key] == exact.animation[model.animation_unit_index(key)]
+    for key, value in TRUE_SHAPE.items():
+        assert p[key] == pytest.approx(value, abs=1e-3), key
+    # a FAP unit by id, with a space, and by its full name; all the same entry
+    fap = model.animation_unit_ids.index("FAP3")
+    name = model.animation_unit_names[fap]
+    assert p["FAP3"] == p["FAP 3"] == p[name] == exact.animation[fap]
+    assert p["FAP3"] == pytest.approx(0.0, abs=1e-3)  # not in the true expression
+    assert "AUV11" in p and "head height" in p and "AUV999" not in p
+
+
+def test_unknown_parameter_names_the_key(exact):
+    with pytest.raises(KeyError, match="AUV999"):
+        exact.parameters["AUV999"]
+    with pytest.raises(KeyError, match="parameter keys"):
+        exact.parameters[3]
+    with pytest.raises(InputError, match="NoSuchUnit"):
+        exact.parameters.animation_index("NoSuchUnit")
+
+
+# --- head pose -------------------------------------------------------------------------------
+
+def test_head_pose_of_a_pinhole_fit_is_its_camera(exact):
+    assert exact.estimate_head_pose() is exact.camera
+    assert np.allclose(cams.euler_from_rotation(exact.estimate_head_pose().R), POSE, atol=1e-3)
+
+
+def test_head_pose_is_estimated_once_per_result(monkeypatch, fits):
+    import candidefit.geometry.estimation as est
+
+    calls = []
+    real = est.estimate_pinhole
+
+    def counting(*args, **kw):
+        calls.append(1)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(est, "estimate_pinhole", counting)
+    r = dataclasses.replace(fits["projective"])  # a fresh object: nothing estimated yet
+    assert calls == []  # building a result does not fit a pose
+    pose = r.estimate_head_pose()
+    assert r.has_pose and r.pose_camera is pose and r.pose_dict()["yaw"] == pytest.approx(POSE[0], abs=3.0)
+    r.warnings, r.to_dict(), r.camera_vertices(), r.estimate_head_pose()
+    assert len(calls) == 1
+
+
+def test_no_head_pose_raises_fit_error_saying_why(fits):
+    good = fits["projective"]
+    deep = dataclasses.replace(good, mesh=dataclasses.replace(good.mesh,
+                                                              model_points=good.mesh.model_points * [1.0, 1.0, 50.0]))
+    with pytest.raises(FitError, match="no head pose: a pinhole camera of focal length 640 px"):
+        deep.estimate_head_pose()
+    assert not deep.has_pose and deep.pose_dict() is None and "depth extent" in deep.pose_error
+    assert "no_head_pose" in deep.warning_codes and deep.to_dict()["pose"] is None
+    with pytest.raises(FitError, match="no mesh in camera coordinates"):
+        deep.camera_vertices()
+    np.testing.assert_array_equal(deep.mesh_vertices(), good.mesh.v_hat)  # model coordinates
+
+
+def test_head_pose_does_not_swallow_other_errors(monkeypatch, fits):
+    import candidefit.geometry.estimation as est
+
+    def broken(*args, **kw):
+        raise RuntimeError("a bug, not a degenerate pose")
+
+    monkeypatch.setattr(est, "estimate_pinhole", broken)
+    r = dataclasses.replace(fits["weak"])
+    with pytest.raises(RuntimeError, match="a bug"):
+        r.estimate_head_pose()
+
+
+# --- to_jsonable -----------------------------------------------------------------------------
+
+def test_to_jsonable():
+    x = {1: np.array([[1.5, np.nan], [np.inf, -2.0]]), "b": (np.int64(3), np.bool_(True), np.float32(0.5)),
+         "c": [None, "s", float("-inf"), True]}
+    out = to_jsonable(x)
+    assert out == {"1": [[1.5, None], [None, -2.0]], "b": [3, True, 0.5], "c": [None, "s", None, True]}
+    assert type(out["b"][0]) is int and type(out["b"][1]) is bool and type(out["b"][2]) is float
+    json.dumps(out, allow_nan=False)
+
+
+# --- JSON round trip -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["projective", "weak", "pinhole"])
+def test_from_dict_round_trips(model, fits, kind):
+    r = fits[kind]
+    d = r.to_dict()
+    assert d["camera"]["model"] == {"projective": "projective", "weak": "weak_perspective", "pinhole": "pinhole"}[kind]
+    back = FitResult.from_dict(d, model)
+    assert back.to_dict() == d
+    again = FitResult.from_dict(json.loads(json.dumps(d, allow_nan=False)), model)  # through JSON text
+    assert again.to_dict() == d
+    # the groups themselves
+    np.testing.assert_array_equal(back.shape, r.shape)
+    np.testing.assert_array_equal(back.animation, r.animation)
+    assert back.parameters.estimated_animation == r.parameters.estimated_animation
+    assert back.parameters.animation_subsets == r.parameters.animation_subsets
+    assert back.diagnostics.fit_warnings == r.diagnostics.fit_warnings
+    assert back.diagnostics.cost_history == r.diagnostics.cost_history
+    np.testing.assert_allclose(back.mesh.v_hat, r.mesh.v_hat, rtol=0, atol=1e-12)  # rebuilt by deform
+    np.testing.assert_array_equal(back.mesh.model_points, r.mesh.model_points)
+    np.testing.assert_allclose(back.camera.project(back.mesh.model_points), r.mesh.projected_landmarks, atol=1e-9)
+    np.testing.assert_allclose(back.camera_vertices(), r.camera_vertices(), rtol=0, atol=1e-9)
+    assert back.image_size == SIZE
+
+
+def test_from_dict_keeps_a_missing_pose_and_its_warning(model, fits):
+    good = fits["projective"]
+    deep = dataclasses.replace(good, mesh=dataclasses.replace(good.mesh,
+                                                              model_points=good.mesh.model_points * [1.0, 1.0, 50.0]))
+    d = deep.to_dict()
+    back = FitResult.from_dict(d, model)
+    assert back.to_dict() == d and not back.has_pose and back.pose_error == deep.pose_error
+    assert back.diagnostics.fit_warnings == deep.diagnostics.fit_warnings
+    with pytest.raises(FitError, match="no head pose"):
+        back.estimate_head_pose()
+
+
+def test_from_dict_bad_input(model, fits):
+    d = fits["projective"].to_dict()
+    with pytest.raises(InputError, match="lacks the key 'mse_px2'"):
+        FitResult.from_dict({k: v for k, v in d.items() if k != "mse_px2"}, model)
+    with pytest.raises(InputError, match="shape units are not the model's"):
+        FitResult.from_dict({**d, "shape": {"x": 1.0}}, model)
+    with pytest.raises(InputError, match="face 1 asked for, but the result has 1 face"):
+        FitResult.from_dict({"faces": [d]}, model, face=1)
+    with pytest.raises(InputError, match="must be a mapping"):
+        FitResult.from_dict([d], model)
+
+
+def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    pts = shared_dir / "images" / "einstein.pts"
+    res = CliRunner().invoke(app, ["fit", "--landmarks", str(pts), "--image-size", "817", "1024",
+                                   "-o", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    saved = json.loads((tmp_path / "landmarks.json").read_text())  # no image: named "landmarks"
+    r = FitResult.from_dict(saved, model)
+    face = saved["faces"][0]
+    assert r.to_dict() == {k: face[k] for k in r.to_dict()}
+    assert r.method == "DLT-S-lambda" and r.has_pose and r.image_size == (817, 1024)
+    # the mesh written beside it is the reloaded result's camera-coordinate mesh
+    from candidefit.io.mesh import read_mesh
+
+    obj = read_mesh(tmp_path / "landmarks_face0.obj")
+    np.testing.assert_allclose(obj.vertices, r.camera_vertices(), rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(obj.faces, model.triangles)
+
+
+# --- mesh export -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("suffix, atol", [("obj", 1e-9), ("ply", 1e-5), ("glb", 1e-5)])
+def test_export_result_in_camera_coordinates(model, fits, tmp_path, suffix, atol):
+    pytest.importorskip("trimesh")
+    from candidefit.io.mesh import export_result, read_mesh, result_trimesh
+
+    r = fits["projective"]
+    path = export_result(r, tmp_path / "sub" / f"face.{suffix}")
+    assert path.is_file() and [p.name for p in path.parent.iterdir()] == [f"face.{suffix}"]  # atomic: no temp left
+    m = read_mesh(path)
+    assert len(m.vertices) == model.n_vertices == 113 and len(m.faces) == 184
+    np.testing.assert_allclose(m.vertices, r.camera_vertices(), rtol=0, atol=atol * 10)
+    assert float(np.median(r.camera_vertices()[:, 2])) > 0  # in front of the camera
+    tm = result_trimesh(r)
+    np.testing.assert_array_equal(tm.vertices, r.camera_vertices())
+    np.testing.assert_array_equal(tm.faces, model.triangles)
+
+
+def test_export_result_without_pose_is_in_model_coordinates(fits, tmp_path):
+    pytest.importorskip("trimesh")
+    from candidefit.io.mesh import export_result, read_mesh
+
+    good = fits["projective"]
+    deep = dataclasses.replace(good, mesh=dataclasses.replace(good.mesh,
+                                                              model_points=good.mesh.model_points * [1.0, 1.0, 50.0]))
+    assert not deep.has_pose
+    m = read_mesh(export_result(deep, tmp_path / "face.obj"))
+    np.testing.assert_allclose(m.vertices, good.mesh.v_hat, rtol=0, atol=1e-9)
+    with pytest.raises(InputError, match="unknown mesh file type '.gltf'"):
+        export_result(good, tmp_path / "face.gltf")
