@@ -21,7 +21,7 @@ atomically; use ``.glb``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,7 +38,7 @@ __all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_m
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
 
-_EXPORT_OPTIONS = {
+_EXPORT_OPTIONS: dict[str, dict[str, Any]] = {
     "obj": {"include_normals": False, "include_texture": False, "digits": 10},
     "ply": {"encoding": "binary"},
 }
@@ -101,12 +101,13 @@ def to_trimesh(vertices, triangles, vertex_colors=None):
     return trimesh.Trimesh(vertices=v, faces=t, vertex_colors=c, process=False, validate=False)
 
 
-def mesh_file_type(path: str | Path, file_type: str | None = None) -> str:
+def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str:
     """The mesh file type for ``path``: ``file_type`` if given, else the path's suffix.
 
     Parameters
     ----------
-    path : str or Path
+    path : str or Path or None
+        None only with ``file_type`` given.
     file_type : str, optional
         One of :data:`MESH_FILE_TYPES`, with or without a leading dot, any case.
 
@@ -120,7 +121,11 @@ def mesh_file_type(path: str | Path, file_type: str | None = None) -> str:
     InputError
         If the type is not one of :data:`MESH_FILE_TYPES` (the error names ``path``).
     """
-    ft = (file_type if file_type is not None else Path(path).suffix).lower().lstrip(".")
+    if file_type is None:
+        if path is None:
+            raise InputError("mesh_file_type needs a path or a file_type", param="file_type")
+        file_type = Path(path).suffix
+    ft = file_type.lower().lstrip(".")
     if ft not in MESH_FILE_TYPES:
         shown = f"'.{ft}'" if ft else "no suffix"
         hint = " (write .glb instead: a single file)" if ft == "gltf" else ""
@@ -285,7 +290,7 @@ def read_mesh(path: str | Path):
 
     path = check_regular_file(path, None, "mesh")
     ft = path.suffix.lower().lstrip(".")
-    kwargs = {"maintain_order": True} if ft == "obj" else {}
+    kwargs: dict[str, Any] = {"maintain_order": True} if ft == "obj" else {}
     try:
         mesh = trimesh.load(path, process=False, force="mesh", **kwargs)
     except Exception as exc:  # trimesh raises many kinds on malformed files
