@@ -257,11 +257,6 @@ class _HeadPose:
     numeric: tuple[str, ...] = ()
 
 
-def _own_pose_camera(camera: Camera) -> PinholeCamera | None:
-    """The camera's own head pose: a calibrated pinhole camera is its own pose, the others have none."""
-    return camera if isinstance(camera, PinholeCamera) else None
-
-
 # ----------------------------------------------------------------------------------------------
 # the result
 # ----------------------------------------------------------------------------------------------
@@ -343,7 +338,7 @@ class FitResult:
         return self._head_pose  # type: ignore[return-value]
 
     def _compute_head_pose(self) -> _HeadPose:
-        own = _own_pose_camera(self.camera)
+        own = self.camera.pose_camera()  # a calibrated pinhole camera is its own pose
         if own is not None:
             return _HeadPose(own, None)
         if not self.finite:
