@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from candidefit.errors import InputError
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
+    SyntheticGenerator,
+    face_seeds,
     fold_free_limits,
     generate_face,
     generate_faces,
@@ -41,7 +46,7 @@ def test_max_displacement_of_candide3(model):
 def test_same_seed_same_faces_and_face_i_independent_of_batch(model, scheme):
     a = generate_faces(model, scheme, 3, seed=11)
     b = generate_faces(model, scheme, 5, seed=11)
-    for fa, fb in zip(a, b):
+    for fa, fb in zip(a, b, strict=False):  # the first 3 of b
         np.testing.assert_array_equal(fa.landmarks, fb.landmarks)
         np.testing.assert_array_equal(fa.v_true, fb.v_true)
     assert not np.allclose(a[0].shape, a[1].shape)
@@ -173,3 +178,55 @@ def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, sch
 def test_bad_jaw_mode_refused(model, scheme):
     with pytest.raises(InputError, match="jaw"):
         generate_face(model, scheme, 0, SyntheticConfig(jaw="chin"))
+
+
+DIGEST = json.loads((Path(__file__).parent / "synthetic_digest.json").read_text())
+
+
+def _weighted(x) -> float:
+    """The digest of an array: ``sum(x.ravel() * (1 + (k % 7) / 7))``, NaN as 0."""
+    x = np.nan_to_num(np.asarray(x, dtype=float).ravel(), nan=0.0)
+    return float(np.sum(x * (1.0 + (np.arange(x.size) % 7) / 7.0)))
+
+
+@pytest.mark.parametrize("case", sorted(DIGEST["cases"]))
+def test_faces_match_the_recorded_digest(model, case):
+    """The 50 faces of each case are those the generator drew before it was vectorised: the
+    same redraws and active units, and parameters, true mesh, camera matrix, feature points,
+    noise and pose within 1e-12 relative."""
+    c = DIGEST["cases"][case]
+    faces = generate_faces(model, get_scheme(c["scheme"], model), 50, seed=c["seed"],
+                           config=SyntheticConfig(**c["config"]))
+    assert len(faces) == len(c["faces"]) == 50
+    for f, want in zip(faces, c["faces"], strict=True):
+        assert [f.resamples, list(f.active_units)] == want[:2]
+        got = [_weighted(f.shape), _weighted(f.animation), _weighted(f.v_true), _weighted(f.camera.matrix),
+               _weighted(f.clean_points), _weighted(f.noise_pattern), f.yaw, f.pitch, f.roll]
+        np.testing.assert_allclose(got, want[2:], rtol=1e-12, atol=1e-12)
+    assert sum(f.resamples for f in faces) > 0  # the redraws of folded meshes are exercised
+
+
+@pytest.mark.parametrize("jaw", ["silhouette", "vertices"])
+def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
+    """Drawn one at a time (generate_face), in batches of 3 or all together, face i is the
+    same, bit for bit."""
+    cfg = SyntheticConfig(jaw=jaw)
+    seeds = face_seeds(3, 8)
+    together = generate_faces(model, scheme, 8, seed=3, config=cfg)
+    gen = SyntheticGenerator(model, scheme, cfg)
+    gen.chunk_size = 3
+    chunked = gen.faces(seeds)
+    for i, (f, g) in enumerate(zip(together, chunked, strict=True)):
+        h = generate_face(model, scheme, seeds[i], cfg, index=i)
+        for other in (g, h):
+            assert (other.index, other.resamples, other.active_units) == (i, f.resamples, f.active_units)
+            assert (other.yaw, other.pitch, other.roll) == (f.yaw, f.pitch, f.roll)
+            for name in ("shape", "animation", "v_true", "clean_points", "noise_pattern"):
+                np.testing.assert_array_equal(getattr(other, name), getattr(f, name))
+            np.testing.assert_array_equal(other.camera.matrix, f.camera.matrix)
+    # a generator's own stream: the next face continues it
+    rng = np.random.default_rng(99)
+    first, second = gen.face(rng), gen.face(rng)
+    assert not np.array_equal(first.shape, second.shape)
+    rng = np.random.default_rng(99)
+    np.testing.assert_array_equal(generate_face(model, scheme, rng, cfg).shape, first.shape)

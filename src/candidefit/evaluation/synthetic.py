@@ -29,8 +29,9 @@ A face is drawn as follows (all ranges are fields of :class:`SyntheticConfig`):
    photo: each is moved outwards, along the ray from the projected face centre (the mean of
    the used vertices) through its vertex, to where that ray leaves the projected outline
    (:func:`candidefit.fit.contour.silhouette_points`, on the same outline edges as the fit's
-   dynamic contour); ``jaw="vertices"`` keeps the fixed vertices (the paper's protocol). The noise is stored as a unit-variance pattern so the same
-   face can be re-noised at any level (:meth:`SyntheticFace.landmarks_at`).
+   dynamic contour); ``jaw="vertices"`` keeps the fixed vertices (the paper's protocol). The
+   noise is stored as a unit-variance pattern so the same face can be re-noised at any level
+   (:meth:`SyntheticFace.landmarks_at`).
 
 Every face has its own seed: :func:`generate_faces` spawns one child of
 ``numpy.random.SeedSequence(seed)`` per face, so face ``i`` is the same whatever else is drawn
@@ -41,14 +42,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
-from candidefit.fit.prior import e_flip
+from candidefit.fit.prior import e_flip, triangle_normals
 from candidefit.fit.schemes import LandmarkScheme
 from candidefit.model.candide import CandideModel
+
+if TYPE_CHECKING:
+    from candidefit.fit.setup import FitSetup
 
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")
@@ -60,6 +65,7 @@ __all__ = [
     "max_displacement",
     "fold_free_limits",
     "face_seeds",
+    "SyntheticGenerator",
     "generate_face",
     "generate_faces",
     "noise_floor",
@@ -276,15 +282,172 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
     return np.random.SeedSequence(int(seed)).spawn(int(n))
 
 
-def _draw_parameters(rng: np.random.Generator, model: CandideModel, config: SyntheticConfig,
-                     d_s: np.ndarray, d_a: np.ndarray, lim_s: np.ndarray, lim_a: np.ndarray):
-    ka = model.n_animation_units
-    s = rng.uniform(-lim_s[:, 1], lim_s[:, 0]) / np.maximum(d_s, 1e-12)
-    k = ka if config.active_action_units is None else min(int(config.active_action_units), ka)
-    active = np.sort(rng.choice(ka, size=k, replace=False))
-    a = np.zeros(ka)
-    a[active] = rng.uniform(-lim_a[active, 1], lim_a[active, 0]) / np.maximum(d_a[active], 1e-12)
-    return s, a, tuple(int(i) for i in active)
+class SyntheticGenerator:
+    """Draws the synthetic faces of one model, landmark scheme and configuration (steps 1-5 of
+    the module docstring), vectorised over faces.
+
+    Everything the faces share is computed once, when the generator is made: the unit
+    displacements ``d_j``, the fold-free limits ``L^±_j``, the neutral triangle normals
+    ``n(T̄_k)`` of ``E_flip``, the used vertices and, for ``jaw="silhouette"``, the fit's
+    dynamic-contour setup. :meth:`faces` then draws a batch: each face from its own random
+    stream, in the same order as :func:`generate_face` always has (parameters and their
+    redraws, pose and camera, noise), so a face does not depend on the batch it is drawn in;
+    the fold test of each round of draws and the head rotations are computed for the whole
+    batch at once.
+
+    Parameters
+    ----------
+    model : CandideModel
+    scheme : LandmarkScheme
+        Which vertices become feature points, in which order.
+    config : SyntheticConfig, optional
+
+    Raises
+    ------
+    InputError
+        Bad ranges (naming the field).
+    """
+
+    #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
+    chunk_size = 64
+
+    def __init__(self, model: CandideModel, scheme: LandmarkScheme, config: SyntheticConfig | None = None):
+        self.model = model
+        self.scheme = scheme
+        self.config = config = (config or SyntheticConfig()).validated()
+        n = model.n_vertices
+        d_s = max_displacement(model.S, n)
+        d_a = max_displacement(model.A, n)
+        lim_s = fold_free_limits(model, "shape", config.shape_amplitude)
+        lim_a = fold_free_limits(model, "animation", config.animation_amplitude)
+        # U(−m⁻_j, m⁺_j) / d_j (steps 1-2): the bounds and divisors of every draw
+        self._s_low, self._s_high, self._s_div = -lim_s[:, 1], lim_s[:, 0], np.maximum(d_s, 1e-12)
+        self._a_low, self._a_high, self._a_div = -lim_a[:, 1], lim_a[:, 0], np.maximum(d_a, 1e-12)
+        ka = model.n_animation_units
+        self._n_active = ka if config.active_action_units is None else min(int(config.active_action_units), ka)
+        self._n_bar = triangle_normals(model.vertices, model.triangles)
+        self._used = np.asarray(model.used_vertices)
+        # jaw="silhouette": the fit's dynamic-contour setup and the feature points it moves
+        self._contour: tuple[FitSetup, np.ndarray] | None = None
+        if config.jaw == "silhouette":
+            from candidefit.fit.options import FitOptions
+            from candidefit.fit.setup import prepare
+
+            setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
+            idx = setup.contour_candidates[0]
+            if idx.size:
+                self._contour = (setup, setup.point_indices[idx])
+
+    def _draw_parameters(self, rng: np.random.Generator):
+        """One draw of ``s`` and ``a`` (steps 1-2) from the face's stream."""
+        s = rng.uniform(self._s_low, self._s_high) / self._s_div
+        active = np.sort(rng.choice(self.model.n_animation_units, size=self._n_active, replace=False))
+        a = np.zeros(self.model.n_animation_units)
+        a[active] = rng.uniform(self._a_low[active], self._a_high[active]) / self._a_div[active]
+        return s, a, tuple(int(i) for i in active)
+
+    def _fold_free(self, v_hat: np.ndarray) -> np.ndarray:
+        """``E_flip(v̂) = 0`` (step 3) for a batch of meshes (B, N, 3): bool (B,).
+
+        The test of :func:`candidefit.fit.prior.e_flip` (``n(T̂_k)·n(T̄_k) < 0``) with the
+        neutral normals computed once."""
+        dots = np.sum(triangle_normals(v_hat, self.model.triangles) * self._n_bar, axis=-1)
+        return ~np.any(dots < 0.0, axis=-1)
+
+    def _true_meshes(self, rngs: list) -> list:
+        """Steps 1-3 for every stream: ``(s, a, active, v̂, resamples)`` per face, drawing again
+        (from the same stream) the faces whose mesh folds, round by round."""
+        model, n = self.model, self.model.n_vertices
+        out: list = [None] * len(rngs)
+        pending = list(range(len(rngs)))
+        for resamples in range(self.config.max_resample + 1):
+            draws = [self._draw_parameters(rngs[i]) for i in pending]
+            meshes = [model.vertices + (model.S @ s + model.A @ a).reshape(n, 3) for s, a, _ in draws]
+            ok = self._fold_free(np.stack(meshes))
+            for i, (s, a, active), v, good in zip(pending, draws, meshes, ok, strict=True):
+                if good:
+                    out[i] = (s, a, active, v, resamples)
+            pending = [i for i, good in zip(pending, ok, strict=True) if not good]
+            if not pending:
+                return out
+        cfg = self.config
+        raise InputError(f"no fold-free synthetic face in {cfg.max_resample + 1} draws: "
+                         f"lower the amplitudes (shape {cfg.shape_amplitude}, animation "
+                         f"{cfg.animation_amplitude}) or the number of active action units")
+
+    def faces(self, seeds, first_index: int = 0) -> list[SyntheticFace]:
+        """Draw one face per seed.
+
+        Parameters
+        ----------
+        seeds : sequence of int, SeedSequence or Generator
+            The faces' random streams (e.g. :func:`face_seeds`).
+        first_index : int
+            :attr:`SyntheticFace.index` of the first face; the others follow.
+
+        Returns
+        -------
+        list of SyntheticFace
+
+        Raises
+        ------
+        InputError
+            No fold-free mesh in ``max_resample + 1`` draws (amplitudes too large).
+        """
+        seeds = list(seeds)
+        out: list[SyntheticFace] = []
+        for start in range(0, len(seeds), self.chunk_size):
+            out.extend(self._batch(seeds[start:start + self.chunk_size], first_index + start))
+        return out
+
+    def face(self, seed, index: int = 0) -> SyntheticFace:
+        """Draw one face from ``seed`` (int, SeedSequence or Generator)."""
+        return self._batch([seed], index)[0]
+
+    def _batch(self, seeds: list, first_index: int) -> list[SyntheticFace]:
+        cfg, scheme = self.config, self.scheme
+        rngs = [s if isinstance(s, np.random.Generator) else np.random.default_rng(s) for s in seeds]
+        if not rngs:
+            return []
+        meshes = self._true_meshes(rngs)
+        poses = []
+        for rng in rngs:  # step 4, from each stream after its accepted draw
+            yaw, pitch, roll = (float(rng.uniform(-r, r)) for r in (cfg.yaw_range, cfg.pitch_range,
+                                                                   cfg.roll_range))
+            dist = float(rng.uniform(*cfg.distance_range))
+            off = rng.uniform(-cfg.offset_range, cfg.offset_range, 2)
+            poses.append((yaw, pitch, roll, dist, off))
+        yaws, pitches, rolls = (np.array([p[j] for p in poses]) for j in range(3))
+        rvecs = cams.axis_angle_from_euler(yaws, pitches, rolls)  # (B, 3), one call for the batch
+        w, h = cfg.image_size
+        out = []
+        for k, (rng, (s, a, active, v, resamples), (yaw, pitch, roll, dist, off)) in enumerate(
+                zip(rngs, meshes, poses, strict=True)):
+            camera = cams.PinholeCamera.for_image(rvecs[k], [off[0], off[1], dist], cfg.focal_length, w, h)
+            clean = np.full((scheme.n_points, 2), np.nan)
+            clean[scheme.point_indices] = camera.project(v[scheme.vertex_indices])
+            if self._contour is not None:
+                clean = self._silhouette_jaw(*self._contour, camera, np.concatenate([s, a]), v, clean)
+            pattern = np.zeros((scheme.n_points, 2))
+            pattern[scheme.point_indices] = rng.standard_normal((scheme.point_indices.size, 2))
+            for arr in (s, a, v, clean, pattern):
+                arr.setflags(write=False)
+            out.append(SyntheticFace(index=first_index + k, shape=s, animation=a, active_units=active, yaw=yaw,
+                                     pitch=pitch, roll=roll, camera=camera, v_true=v, clean_points=clean,
+                                     noise_pattern=pattern, noise_px=float(cfg.noise_px),
+                                     image_size=(int(w), int(h)), resamples=resamples, jaw=cfg.jaw))
+        return out
+
+    def _silhouette_jaw(self, setup: FitSetup, points: np.ndarray, camera, p: np.ndarray, v: np.ndarray,
+                        clean: np.ndarray) -> np.ndarray:
+        """``clean`` with the contour feature points ``points`` moved onto the projected outline
+        of the face ``v`` (step 5, :func:`candidefit.fit.contour.silhouette_points`)."""
+        from candidefit.fit.contour import silhouette_points
+
+        centre = camera.project(v[self._used].mean(axis=0)[None])[0]
+        out = clean.copy()
+        out[points] = silhouette_points(setup, camera, p, centre)
+        return out
 
 
 def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: SyntheticConfig | None = None,
@@ -311,65 +474,17 @@ def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: Syn
     InputError
         Bad ranges, or no fold-free mesh in ``max_resample + 1`` draws (amplitudes too large).
     """
-    config = (config or SyntheticConfig()).validated()
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    n = model.n_vertices
-    d_s = max_displacement(model.S, n)
-    d_a = max_displacement(model.A, n)
-    lim_s = fold_free_limits(model, "shape", config.shape_amplitude)
-    lim_a = fold_free_limits(model, "animation", config.animation_amplitude)
-    for resamples in range(config.max_resample + 1):
-        s, a, active = _draw_parameters(rng, model, config, d_s, d_a, lim_s, lim_a)
-        v = model.vertices + (model.S @ s + model.A @ a).reshape(n, 3)
-        if e_flip(v, model.vertices, model.triangles) == 0:
-            break
-    else:
-        raise InputError(f"no fold-free synthetic face in {config.max_resample + 1} draws: "
-                         f"lower the amplitudes (shape {config.shape_amplitude}, animation "
-                         f"{config.animation_amplitude}) or the number of active action units")
-    yaw, pitch, roll = (float(rng.uniform(-r, r)) for r in (config.yaw_range, config.pitch_range,
-                                                           config.roll_range))
-    dist = float(rng.uniform(*config.distance_range))
-    off = rng.uniform(-config.offset_range, config.offset_range, 2)
-    w, h = config.image_size
-    camera = cams.PinholeCamera.for_image(cams.axis_angle_from_euler(yaw, pitch, roll),
-                                          [off[0], off[1], dist], config.focal_length, w, h)
-    clean = np.full((scheme.n_points, 2), np.nan)
-    clean[scheme.point_indices] = camera.project(v[scheme.vertex_indices])
-    if config.jaw == "silhouette":
-        clean = _silhouette_jaw(model, scheme, camera, np.concatenate([s, a]), v, clean)
-    pattern = np.zeros((scheme.n_points, 2))
-    pattern[scheme.point_indices] = rng.standard_normal((scheme.point_indices.size, 2))
-    for arr in (s, a, v, clean, pattern):
-        arr.setflags(write=False)
-    return SyntheticFace(index=index, shape=s, animation=a, active_units=active, yaw=yaw, pitch=pitch,
-                         roll=roll, camera=camera, v_true=v, clean_points=clean, noise_pattern=pattern,
-                         noise_px=float(config.noise_px), image_size=(int(w), int(h)), resamples=resamples,
-                         jaw=config.jaw)
-
-
-def _silhouette_jaw(model: CandideModel, scheme: LandmarkScheme, camera, p: np.ndarray, v: np.ndarray,
-                    clean: np.ndarray) -> np.ndarray:
-    """``clean`` with the scheme's contour points moved onto the projected outline of the face
-    ``v`` (:func:`candidefit.fit.contour.silhouette_points`)."""
-    from candidefit.fit.contour import silhouette_points
-    from candidefit.fit.options import FitOptions
-    from candidefit.fit.setup import prepare
-
-    setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
-    idx = setup.contour_candidates[0]
-    if idx.size == 0:
-        return clean
-    centre = camera.project(v[np.asarray(model.used_vertices)].mean(axis=0)[None])[0]
-    out = clean.copy()
-    out[setup.point_indices[idx]] = silhouette_points(setup, camera, p, centre)
-    return out
+    return SyntheticGenerator(model, scheme, config).face(seed, index)
 
 
 def generate_faces(model: CandideModel, scheme: LandmarkScheme, n: int, seed: int = 0,
                    config: SyntheticConfig | None = None) -> list[SyntheticFace]:
-    """Draw ``n`` faces, face ``i`` from the ``i``-th child of ``SeedSequence(seed)``."""
-    return [generate_face(model, scheme, ss, config, index=i) for i, ss in enumerate(face_seeds(seed, n))]
+    """Draw ``n`` faces, face ``i`` from the ``i``-th child of ``SeedSequence(seed)``
+    (:meth:`SyntheticGenerator.faces`: each face as :func:`generate_face` draws it)."""
+    seeds = face_seeds(seed, n)
+    if not seeds:  # as before: no face, nothing checked
+        return []
+    return SyntheticGenerator(model, scheme, config).faces(seeds)
 
 
 def noise_floor(face: SyntheticFace, scheme: LandmarkScheme, landmarks: np.ndarray) -> float:
