@@ -230,3 +230,27 @@ def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
     assert not np.array_equal(first.shape, second.shape)
     rng = np.random.default_rng(99)
     np.testing.assert_array_equal(generate_face(model, scheme, rng, cfg).shape, first.shape)
+
+
+def test_the_fold_test_decides_as_e_flip(model, scheme, monkeypatch):
+    """SyntheticGenerator's batched fold test (signs of c_k·n(T̄_k)) gives e_flip(v̂) == 0 for
+    every mesh, folded or not, and hands the meshes with a triangle at the edge of turning
+    (here: collapsed to a segment, c_k = 0) to e_flip itself."""
+    import candidefit.evaluation.synthetic as synthetic
+
+    gen = SyntheticGenerator(model, scheme)
+    n = model.n_vertices
+    rng = np.random.default_rng(5)
+    basis = np.hstack([model.S, model.A])
+    p = rng.normal(scale=0.05, size=(100, basis.shape[1])) * rng.uniform(0, 1, (100, 1)) ** 2
+    meshes = model.vertices + (p @ basis.T).reshape(-1, n, 3)
+    collapsed = model.vertices.copy()
+    i0, i1, _ = model.triangles[10]
+    collapsed[i1] = collapsed[i0]
+    meshes = np.concatenate([meshes, collapsed[None], model.vertices[None]])
+    want = np.array([e_flip(v, model.vertices, model.triangles) == 0 for v in meshes])
+    assert 10 < want.sum() < len(meshes) - 10  # both kinds, plenty of each
+    calls = []
+    monkeypatch.setattr(synthetic, "e_flip", lambda *a: calls.append(1) or e_flip(*a))
+    np.testing.assert_array_equal(gen._fold_free(meshes), want)
+    assert 1 <= len(calls) <= 3  # the collapsed mesh (and at most a chance near-90° one or two)

@@ -325,7 +325,12 @@ class SyntheticGenerator:
         self._a_low, self._a_high, self._a_div = -lim_a[:, 1], lim_a[:, 0], np.maximum(d_a, 1e-12)
         ka = model.n_animation_units
         self._n_active = ka if config.active_action_units is None else min(int(config.active_action_units), ka)
-        self._n_bar = triangle_normals(model.vertices, model.triangles)
+        # the fold test's triangles (a degenerate neutral one, n(T̄_k) = 0, never flips) and their
+        # neutral normals, by component
+        n_bar = triangle_normals(model.vertices, model.triangles)
+        keep = np.any(n_bar != 0.0, axis=1)
+        self._tri = tuple(np.ascontiguousarray(model.triangles[keep, j]) for j in range(3))
+        self._n_bar = tuple(np.ascontiguousarray(n_bar[keep, j]) for j in range(3))
         self._used = np.asarray(model.used_vertices)
         # jaw="silhouette": the fit's dynamic-contour setup and the feature points it moves
         self._contour: tuple[FitSetup, np.ndarray] | None = None
@@ -349,10 +354,23 @@ class SyntheticGenerator:
     def _fold_free(self, v_hat: np.ndarray) -> np.ndarray:
         """``E_flip(v̂) = 0`` (step 3) for a batch of meshes (B, N, 3): bool (B,).
 
-        The test of :func:`candidefit.fit.prior.e_flip` (``n(T̂_k)·n(T̄_k) < 0``) with the
-        neutral normals computed once."""
-        dots = np.sum(triangle_normals(v_hat, self.model.triangles) * self._n_bar, axis=-1)
-        return ~np.any(dots < 0.0, axis=-1)
+        A triangle is flipped when ``n(T̂_k)·n(T̄_k) < 0`` (:func:`candidefit.fit.prior.e_flip`),
+        which has the sign of ``c_k·n(T̄_k)`` with ``c_k = e1 × e2`` the unnormalised normal;
+        that is tested here, with the neutral normals computed once. A mesh with a triangle
+        where ``|c_k·n(T̄_k)|`` is within rounding of 0 (``≤ 1e-9·‖e1‖₁‖e2‖₁``) is decided by
+        ``e_flip`` itself, so the outcome is always ``e_flip``'s."""
+        i0, i1, i2 = self._tri
+        p0 = v_hat[:, i0]
+        e1, e2 = v_hat[:, i1] - p0, v_hat[:, i2] - p0  # (B, T, 3)
+        ax, ay, az = np.moveaxis(e1, -1, 0)
+        bx, by, bz = np.moveaxis(e2, -1, 0)
+        nx, ny, nz = self._n_bar
+        dots = (ay * bz - az * by) * nx + (az * bx - ax * bz) * ny + (ax * by - ay * bx) * nz  # (B, T)
+        free = ~np.any(dots < 0.0, axis=-1)
+        scale = np.sum(np.abs(e1), axis=-1) * np.sum(np.abs(e2), axis=-1)
+        for b in np.flatnonzero(np.any(np.abs(dots) <= 1e-9 * scale, axis=-1)):
+            free[b] = e_flip(v_hat[b], self.model.vertices, self.model.triangles) == 0
+        return free
 
     def _true_meshes(self, rngs: list) -> list:
         """Steps 1-3 for every stream: ``(s, a, active, v̂, resamples)`` per face, drawing again
