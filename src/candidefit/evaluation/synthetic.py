@@ -35,7 +35,9 @@ A face is drawn as follows (all ranges are fields of :class:`SyntheticConfig`):
 
 Every face has its own seed: :func:`generate_faces` spawns one child of
 ``numpy.random.SeedSequence(seed)`` per face, so face ``i`` is the same whatever else is drawn
-and however the faces are distributed over processes.
+and however the faces are distributed over processes. :class:`SyntheticGenerator` draws many
+faces at once (what they share computed once, the fold tests and head rotations of a batch in
+one go); each face is the one :func:`generate_face` draws from the same seed, bit for bit.
 """
 
 from __future__ import annotations
