@@ -17,8 +17,9 @@ import pytest
 from candidefit import geometry as cams
 from candidefit.errors import FitError, InputError
 from candidefit.evaluation.synthetic import SyntheticConfig, generate_faces
-from candidefit.fit import fitting, options
+from candidefit.fit import options
 from candidefit.fit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
+from candidefit.fit.fitter import Fitter
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import METHODS
 from candidefit.fit.result import FitResult
@@ -181,13 +182,14 @@ def test_pinhole_focal_length_is_bounded(model, scheme):
 
 
 def test_non_finite_result_is_not_converged(model, f10, monkeypatch):
-    real = fitting._solve
+    real = Fitter._run
 
-    def broken(*a, **k):
-        camera, p, history, it, conv, proj, X, lam = real(*a, **k)
-        return camera, p * np.nan, history, it, True, proj * np.nan, X, lam
+    def broken(self, problem):
+        state = real(self, problem)
+        return dataclasses.replace(state, p=state.p * np.nan, model_points=state.model_points * np.nan,
+                                   converged=True)
 
-    monkeypatch.setattr(fitting, "_solve", broken)
+    monkeypatch.setattr(Fitter, "_run", broken)
     r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
     assert not r.converged and not r.finite and "non_finite" in _codes(r)
     assert not r.has_pose and r.pose_error == "the fit is not finite"
@@ -197,13 +199,13 @@ def test_non_finite_result_is_not_converged(model, f10, monkeypatch):
 
 
 def test_runtime_warnings_become_result_warnings(model, f10, monkeypatch):
-    real = fitting._solve
+    real = Fitter._run
 
-    def noisy(*a, **k):
+    def noisy(self, problem):
         np.float64(1e308) * 10.0  # overflow: a RuntimeWarning inside the fit
-        return real(*a, **k)
+        return real(self, problem)
 
-    monkeypatch.setattr(fitting, "_solve", noisy)
+    monkeypatch.setattr(Fitter, "_run", noisy)
     r = _no_runtime_warning(fit_landmarks, f10, "ibug68", model, image_size=IMAGE_0010)
     assert r.finite and "numerical_warning" in _codes(r)
     assert "overflow" in next(w for w in r.warnings if w.code == "numerical_warning").message
@@ -321,7 +323,7 @@ def test_bad_initial_fixed_shape_image_size_model(model, f10):
     ("tol", -1.0, "tol"),
     ("scale_invariant", "yes", "scale_invariant"),
     ("correlation", "partial", "correlation"),
-    ("foo", 1, "unknown option 'foo'"),
+    ("foo", 1, "unknown fit option 'foo'"),
 ])
 def test_bad_options_name_the_parameter(model, f10, option, value, match):
     _refused(option, match, f10, "ibug68", model, **{option: value})

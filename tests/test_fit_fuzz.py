@@ -94,7 +94,8 @@ def landmarks_and_options(draw, face):
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         arr = f.astype(dtype) if dtype is not bool else f > np.nanmean(f)
-    opts = {k: draw(valid) for k, (valid, _) in OPTIONS.items() if k != "unknown_option" and draw(st.integers(0, 3)) == 0}
+    opts = {k: draw(valid) for k, (valid, _) in OPTIONS.items()
+            if k != "unknown_option" and draw(st.integers(0, 3)) == 0}
     opts.setdefault("max_iterations", draw(OPTIONS["max_iterations"][0]))  # keep every fit fast
     if bad == "option":
         k = draw(st.sampled_from(sorted(OPTIONS)))

@@ -8,6 +8,7 @@ import pytest
 from candidefit import geometry as cams
 from candidefit.errors import InputError
 from candidefit.fit import setup as fit_setup
+from candidefit.fit.fitter import Fitter
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import METHODS, FitOptions
 from candidefit.fit.prior import e_flip
@@ -260,9 +261,10 @@ def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(
     with pytest.raises(InputError, match=r"113 vertices.*'hand-made'.*vertex 500") as exc:
         fit_landmarks(pts, bad, model)
     assert exc.value.path == str(model.path)
-    # a good hand-made scheme fits; the check runs when its setup is made, not at every fit
+    # a good hand-made scheme fits; the check runs when the Fitter's setup is made, not at every fit
     good = LandmarkScheme("hand-made-ok", 68, ibug.point_indices, ibug.vertex_indices, ibug.contour)
     with mock.patch.object(fit_setup, "check_scheme_vertices", wraps=fit_setup.check_scheme_vertices) as spy:
-        results = [fit_landmarks(pts, good, model, method="DLT", contour="fixed") for _ in range(2)]
+        fitter = Fitter(model, good, method="DLT", contour="fixed")
+        results = [fitter.fit(pts) for _ in range(2)]
     assert spy.call_count == 1
     assert results[0].reprojection_rmse_px < 1e-3

@@ -19,22 +19,6 @@ __all__ = [
     "silhouette_points",
 ]
 
-def _outline_edges(model: CandideModel) -> np.ndarray:
-    """Edges on which a jaw-line landmark may slide: the mesh boundary below the eyes and every
-    interior edge of the cheeks and jaw (silhouette candidates), as vertex pairs (E, 2)."""
-    T = model.triangles
-    E = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
-    u, inv, counts = np.unique(E, axis=0, return_inverse=True, return_counts=True)
-    v = model.vertices
-    low = (v[u[:, 0], 1] < 0.35) & (v[u[:, 1], 1] < 0.35)
-    # exclude the mouth opening and the lips: keep edges away from the mouth's x-range or
-    # on the outer boundary
-    mid = np.abs(v[u, 0]).max(axis=1) > 0.3
-    outer = (counts == 1) & ~((np.abs(v[u[:, 0], 1] + 0.461) < 1e-6) & (np.abs(v[u[:, 1], 1] + 0.461) < 1e-6))
-    keep = low & (outer | mid)
-    return u[keep]
-
-
 # ------------------------------------------------------------------------------------------
 # Correspondences: model points X_k = (1 − t_k)·v[i0_k] + t_k·v[i1_k]
 # ------------------------------------------------------------------------------------------
@@ -83,7 +67,8 @@ def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: n
 
 
 def projected_outline(setup: FitSetup, camera, p: np.ndarray):
-    """The model outline (the jaw-line candidate edges of :func:`_outline_edges`) projected
+    """The model outline (the jaw-line candidate edges of
+    :func:`candidefit.model.outline.jaw_outline_edges`) projected
     by ``camera`` at parameters ``p``.
 
     Returns

@@ -7,26 +7,45 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, fields, replace
+from typing import Literal, get_args
 
 import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.prior import PRIORS
-from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
 
 __all__ = [
     "Method",
     "METHODS",
+    "MethodName",
+    "CameraKind",
+    "ContourMode",
+    "Correlation",
+    "Procedure",
     "A6_UNITS",
+    "CAMERA_KINDS",
     "CONTOUR_MODES",
     "FitOptions",
+    "merge_options",
 ]
 
 #: The six action unit vectors of the usual practice (Ahlberg & Forchheimer 2003).
 A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
+MethodName = Literal["A", "A6", "A-WP", "A6-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda"]
+#: Camera models of a fit (:mod:`candidefit.geometry.cameras`).
+CameraKind = Literal["projective", "pinhole", "weak"]
 #: Treatments of the sliding jaw-line (contour) landmarks.
-CONTOUR_MODES = ("fixed", "exclude", "dynamic")
-CAMERAS = ("projective", "pinhole", "weak", "linear")
+ContourMode = Literal["fixed", "exclude", "dynamic"]
+#: Rows the correlation of the subsets is computed over.
+Correlation = Literal["restricted", "full"]
+#: How a method estimates (:mod:`candidefit.fit.procedures`): camera and subsets in turn, camera
+#: and parameters jointly (Ahlberg A-WP/A6-WP), or Ahlberg's linear Eq. 5 (A/A6).
+Procedure = Literal["alternating", "joint", "linear"]
+ActionUnits = Literal["estimable", "a6"]
+CAMERA_KINDS: tuple[str, ...] = get_args(CameraKind)
+CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
+CORRELATIONS: tuple[str, ...] = get_args(Correlation)
 LAMBDA_T_DEFAULT = 10.0
 #: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
 #: float64 can resolve (the paper used 0.1 to 100).
@@ -43,32 +62,39 @@ class Method:
     Attributes
     ----------
     name : str
-    camera : {'projective', 'pinhole', 'weak', 'linear'}
-        ``linear`` is Ahlberg's Eq. 5 (linearised rotation, orthographic).
+    camera : {'projective', 'pinhole', 'weak'}
+        The method's camera (A/A6 report the weak-perspective camera of their linear fit).
     subsets : bool
         Estimate the correlation subsets ``U_k`` in turn (else all parameters in one block).
     prior : bool
         Add the topology-preserving prior ``λ_t·g`` (Eq. 9).
     action_units : {'estimable', 'a6'}
         Which action parameters may be estimated.
-    joint : bool
-        Ahlberg's scheme: camera and parameters in one joint solve, then again with the shape
-        fixed (instead of alternating camera and parameter steps).
+    procedure : {'alternating', 'joint', 'linear'}
+        ``alternating``: camera and parameter (subset) steps in turn (Grasshof et al.);
+        ``joint``: Ahlberg's scheme, camera and parameters in one joint solve, then again with
+        the shape fixed; ``linear``: Ahlberg's Eq. 5 (linearised rotation, orthographic), the
+        same two stages as linear least squares.
     """
 
     name: str
-    camera: str
+    camera: CameraKind
     subsets: bool
     prior: bool
-    action_units: str = "estimable"
-    joint: bool = False
+    action_units: ActionUnits = "estimable"
+    procedure: Procedure = "alternating"
+
+    @property
+    def joint(self) -> bool:
+        """Ahlberg's two stages (everything, then the shape fixed) instead of subsets in turn."""
+        return self.procedure != "alternating"
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
-    Method("A", "linear", False, False, "estimable", True),
-    Method("A6", "linear", False, False, "a6", True),
-    Method("A-WP", "weak", False, False, "estimable", True),
-    Method("A6-WP", "weak", False, False, "a6", True),
+    Method("A", "weak", False, False, "estimable", "linear"),
+    Method("A6", "weak", False, False, "a6", "linear"),
+    Method("A-WP", "weak", False, False, "estimable", "joint"),
+    Method("A6-WP", "weak", False, False, "a6", "joint"),
     Method("WP-S", "weak", True, False),
     Method("DLT", "projective", False, False),
     Method("DLT-S", "projective", True, False),
@@ -88,7 +114,7 @@ def get_method(name: str | Method) -> Method:
     for n, m in METHODS.items():
         if n.lower() == key.lower():
             return m
-    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
+    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}", param="method")
 
 
 @dataclass(frozen=True)
@@ -154,12 +180,12 @@ class FitOptions:
         joint refinement converges in far fewer outer iterations (see docs/estimator.md).
     """
 
-    method: str = "DLT-S-lambda"
-    camera: str | None = None
+    method: MethodName | str = "DLT-S-lambda"
+    camera: CameraKind | None = None
     lambda_t: float = LAMBDA_T_DEFAULT
     lambda_c: float = LAMBDA_C_DEFAULT
-    correlation: str = "restricted"
-    contour: str = "dynamic"
+    correlation: Correlation = "restricted"
+    contour: ContourMode = "dynamic"
     focal_length: float | None = None
     principal_point: tuple[float, float] | None = None
     max_iterations: int = 100
@@ -172,21 +198,27 @@ class FitOptions:
     prior_hinge_weight: float | None = None
     lambda_floor: float | None = None
 
+    @property
+    def camera_kind(self) -> CameraKind:
+        """The camera of the fit: ``camera``, else the method's (the one place kinds are chosen)."""
+        return self.camera or get_method(self.method).camera
+
     def validated(self) -> FitOptions:
         """The options with the method's canonical name; :class:`InputError` naming the first
         bad option (``param`` = its name)."""
         m = get_method(self.method)
-        if self.camera is not None and self.camera not in ("projective", "pinhole", "weak"):
-            raise InputError(f"camera must be projective, pinhole or weak, got {self.camera!r}", param="camera")
+        if self.camera is not None and self.camera not in CAMERA_KINDS:
+            raise InputError(f"camera must be one of {', '.join(CAMERA_KINDS)}, got {self.camera!r}", param="camera")
+        if m.procedure == "linear" and self.camera not in (None, m.camera):
+            raise InputError(f"method {m.name} has its own (linear orthographic) camera; "
+                             "camera does not apply", param="camera")
         lam = _real_option(self.lambda_t, "lambda_t")
         if not (0.0 <= lam <= LAMBDA_T_MAX):
             raise InputError(f"lambda_t must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_t!r}",
                              param="lambda_t")
-        lc = _real_option(self.lambda_c, "lambda_c")
-        if not (0.0 < lc <= 1.0):
-            raise InputError(f"lambda_c must be in (0, 1], got {self.lambda_c!r}", param="lambda_c")
-        if self.correlation not in ("restricted", "full"):
-            raise InputError(f"correlation must be 'restricted' or 'full', got {self.correlation!r}",
+        lc = check_lambda_c(self.lambda_c)
+        if self.correlation not in CORRELATIONS:
+            raise InputError(f"correlation must be one of {', '.join(CORRELATIONS)}, got {self.correlation!r}",
                              param="correlation")
         if self.contour not in CONTOUR_MODES:
             raise InputError(f"contour must be one of {', '.join(CONTOUR_MODES)}, got {self.contour!r}",
@@ -251,15 +283,33 @@ def _real_option(value, name: str) -> float:
     return v
 
 
-def _options(options: FitOptions | None, kwargs: dict) -> FitOptions:
-    """``options`` (default :class:`FitOptions`) with the keyword overrides, validated; an
-    unknown keyword is an InputError naming it."""
+def merge_options(options: FitOptions | None = None, overrides: dict | None = None) -> FitOptions:
+    """``options`` (default :class:`FitOptions`) with the keyword ``overrides``, validated.
+
+    Parameters
+    ----------
+    options : FitOptions, optional
+    overrides : dict, optional
+        Field names of :class:`FitOptions` and their values.
+
+    Returns
+    -------
+    FitOptions
+        Validated (:meth:`FitOptions.validated`).
+
+    Raises
+    ------
+    InputError
+        ``options`` is not a FitOptions, an override is not a field (``param`` = its name), or
+        an option is bad.
+    """
+    kwargs = dict(overrides or {})
     if options is not None and not isinstance(options, FitOptions):
         raise InputError(f"options must be a FitOptions, got {type(options).__name__}", param="options")
     known = {f.name for f in fields(FitOptions)}
     for k in kwargs:
         if k not in known:
-            raise InputError(f"unknown option {k!r}; the options are {', '.join(sorted(known))}", param=k)
+            raise InputError(f"unknown fit option {k!r}; the options are {', '.join(sorted(known))}", param=k)
     if "method" in kwargs and not isinstance(kwargs["method"], (str, Method)):
         raise InputError(f"method must be a method name, got {kwargs['method']!r}", param="method")
     return replace(options or FitOptions(), **kwargs).validated()

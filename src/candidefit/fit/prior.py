@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from candidefit.geometry.rotations import _skew as skew
+
 __all__ = [
     "triangle_normals",
     "triangle_areas",
@@ -146,56 +148,38 @@ class TopologyPrior:
         return e1, e2
 
     def residuals(self, p: np.ndarray) -> np.ndarray:
-        """``n(T̂_k) − n(T̄_k)`` for all k, flattened (3T,)."""
-        e1, e2 = self.edges(p)
-        c = np.cross(e1, e2)
-        nrm = np.linalg.norm(c, axis=1, keepdims=True)
-        return (c / np.maximum(nrm, 1e-12) - self.n_bar).ravel()
+        """``n(T̂_k) − n(T̄_k)`` for all k (Eq. 9's residuals), flattened (3T,)."""
+        return self._normals.residuals(*self.edges(p))
 
     def measures(self, p: np.ndarray) -> tuple[float, int, float]:
         """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts)."""
         e1, e2 = self.edges(p)
-        c = np.cross(e1, e2)
-        nrm = np.linalg.norm(c, axis=1)
-        n = c / np.maximum(nrm, 1e-300)[:, None]
+        n, nrm = unit_normals_from_edges(e1, e2)
         d = n - self.n_bar
         flipped = np.einsum("ij,ij->i", n, self.n_bar) < 0.0
         return float(np.sum(d * d)), int(flipped.sum()), float(0.5 * nrm[flipped].sum())
 
     def value(self, p: np.ndarray) -> float:
         """``g`` at parameters ``p`` (Eq. 9)."""
-        r = self.residuals(p)
-        return float(r @ r)
+        return self._normals.value(*self.edges(p))
 
     def residuals_and_jacobian(self, p: np.ndarray, subset=None):
-        """Residuals (3T,) and their Jacobian (3T, |U|) with respect to ``p[subset]``.
-
-        ``∂n/∂p_j = (I − n nᵀ)(∂e1/∂p_j × e2 + e1 × ∂e2/∂p_j)/‖e1 × e2‖``.
-        """
+        """Residuals (3T,) and their Jacobian (3T, |U|) with respect to ``p[subset]`` (Eq. 9):
+        :meth:`NormalsPrior.linearise`, the code the solver runs, over all triangles."""
         e1, e2 = self.edges(p)
-        c = np.cross(e1, e2)
-        nrm = np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-12)
-        nvec = c / nrm
         de1 = self.de1 if subset is None else self.de1[subset]
         de2 = self.de2 if subset is None else self.de2[subset]
-        dc = np.cross(de1, e2[None]) + np.cross(e1[None], de2)  # (m, T, 3)
-        dn = (dc - nvec[None] * np.sum(dc * nvec[None], axis=2, keepdims=True)) / nrm[None]
-        J = dn.reshape(dn.shape[0], -1).T  # (3T, m)
-        return (nvec - self.n_bar).ravel(), J
+        de12_t = np.concatenate([de1, de2], axis=2).transpose(1, 2, 0)  # (T, 6, |U|)
+        return self._normals.linearise(e1, e2, np.arange(len(self.triangles)), de12_t)
+
+    @property
+    def _normals(self) -> NormalsPrior:
+        return NormalsPrior(self.n_bar, self.area_bar if self.area_bar is not None else np.ones(len(self.n_bar)))
 
 
 # ------------------------------------------------------------------------------------------
 # The prior terms the solver can use (FitOptions.prior)
 # ------------------------------------------------------------------------------------------
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]ₓ`` (…, 3, 3) with ``[v]ₓ·w = v × w``."""
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
-    return K
-
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
@@ -231,8 +215,8 @@ def normal_jacobian(e1: np.ndarray, e2: np.ndarray, de12_t: np.ndarray):
     n, nrm = unit_normals_from_edges(e1, e2)
     Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
     K = np.empty((e1.shape[0], 3, 6))  # [−[e2]ₓ | [e1]ₓ]
-    K[:, :, :3] = -_skew(e2)
-    K[:, :, 3:] = _skew(e1)
+    K[:, :, :3] = -skew(e2)
+    K[:, :, 3:] = skew(e1)
     return n, (Pn @ K) @ de12_t
 
 

@@ -7,12 +7,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from candidefit.fit.contour import _contour_candidates, _outline_edges
+from candidefit.fit.contour import _contour_candidates
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.fit.subsets import SubsetSplit, split_parameters
 from candidefit.model.candide import CandideModel
+from candidefit.model.outline import jaw_outline_edges
 
 __all__ = [
     "FitSetup",
@@ -74,12 +75,10 @@ class FitSetup:
         return tuple(i for i in range(self.model.n_animation_units) if i not in est)
 
 
-_SETUP_CACHE: dict = {}
-
-
 def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
             fix_shape: bool = False) -> FitSetup:
-    """Precompute the :class:`FitSetup` (cached per model, scheme and subset options).
+    """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subset and
+    contour choices (a :class:`candidefit.fit.fitter.Fitter` does it once for all its fits).
 
     With ``fix_shape`` the shape parameters are not estimated (held at given values). A scheme
     pairing a feature point with a vertex the model lacks (or no triangle uses) is refused here,
@@ -91,12 +90,6 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
         Naming the model file (the scheme needs a vertex the model does not have).
     """
     method = get_method(options.method)
-    key = (id(model), scheme.name, tuple(np.asarray(scheme.point_indices).tolist()),
-           tuple(np.asarray(scheme.vertex_indices).tolist()), tuple(np.asarray(scheme.contour).tolist()),
-           method.name, options.lambda_c, options.correlation, options.contour, fix_shape)
-    hit = _SETUP_CACHE.get(key)
-    if hit is not None and hit.model is model:
-        return hit
     check_scheme_vertices(scheme, model)
     pi = np.asarray(scheme.point_indices)
     vi = np.asarray(scheme.vertex_indices)
@@ -134,7 +127,7 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     prior = TopologyPrior.from_basis(model.vertices, model.triangles, basis_mat)
     moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
     tri_free = np.flatnonzero(moved)
-    outline = _outline_edges(model)
+    outline = jaw_outline_edges(model)
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
@@ -144,9 +137,6 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      free_triangles=tri_free,
                      free_de12_t=np.ascontiguousarray(np.concatenate(
                          [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
-    if len(_SETUP_CACHE) > 64:
-        _SETUP_CACHE.clear()
-    _SETUP_CACHE[key] = setup
     return setup
 
 

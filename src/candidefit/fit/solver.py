@@ -20,6 +20,93 @@ if TYPE_CHECKING:
 #: Initial Levenberg–Marquardt damping (relative to the diagonal of JᵀJ); divided by 10 after
 #: every accepted step, multiplied by 10 after every rejected one.
 _MU0 = 1e-2
+#: Smallest damping kept after accepted steps.
+_MU_MIN = 1e-9
+#: Damped solves tried per linearisation before giving up.
+_MAX_TRIES = 8
+
+
+# ------------------------------------------------------------------------------------------
+# The camera operations of the solver (the seam to geometry's Camera.stepped / reestimated)
+# ------------------------------------------------------------------------------------------
+
+def stepped_camera(camera, delta: np.ndarray, focal_range=None):
+    """The camera with parameters ``params + delta`` (the solver's update), an estimated pinhole
+    focal length kept in ``focal_range`` (:func:`candidefit.fit.checks.focal_bounds`: a face
+    that looks orthographic would let it run away towards infinity).
+
+    Raises
+    ------
+    InputError
+        The new parameters are not a valid camera.
+    """
+    if isinstance(camera, cams.ProjectiveCamera):  # the matrix itself: no validation needed
+        return cams.ProjectiveCamera._trusted(camera.P.ravel() + delta)
+    params = camera.params + delta
+    if focal_range is not None and params.size == 7:
+        params[6] = min(max(params[6], focal_range[0]), focal_range[1])
+    return camera.with_params(params)
+
+
+# ------------------------------------------------------------------------------------------
+# One damped Gauss–Newton (Levenberg–Marquardt) step
+# ------------------------------------------------------------------------------------------
+
+def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: list[np.ndarray], mu: float, trial,
+                        sweeps: int = 1, max_tries: int = _MAX_TRIES):
+    """One Levenberg–Marquardt step of a linearised least-squares problem, block by block.
+
+    The step ``δ`` solves the damped normal equations ``(H_b + μ·diag H_b + ε) δ_b = −g_b`` of
+    each block of columns ``b`` in turn (block Gauss–Seidel: ``g`` is updated after every block,
+    ``sweeps`` passes); ``trial(δ)`` evaluates the true cost and returns the new state, or None
+    when the step does not lower it: then ``μ`` grows tenfold and the step is solved again (up
+    to ``max_tries`` times); after an accepted step ``μ`` shrinks tenfold.
+
+    Parameters
+    ----------
+    H : ndarray (n, n)
+        ``JᵀJ``.
+    g : ndarray (n,)
+        ``Jᵀr``.
+    cols : list of ndarray of int
+        The blocks (columns of ``H``), solved in this order.
+    mu : float
+        The damping ``μ`` to start with.
+    trial : callable
+        ``trial(δ) -> state or None``.
+    sweeps : int
+    max_tries : int
+
+    Returns
+    -------
+    state : object or None
+        ``trial``'s state of the accepted step, None if none lowered the cost.
+    mu : float
+        The damping after the step.
+    """
+    diag = np.diag(H)
+    floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
+    damps = [diag[c] for c in cols]
+    for _try in range(max_tries):
+        delta = np.zeros(H.shape[0])
+        gc = g.copy()
+        for _ in range(sweeps):
+            for c, damp in zip(cols, damps, strict=True):
+                Hb = H[c[:, None], c]
+                Hb.flat[::c.size + 1] += mu * damp + floor
+                # the damped normal equations are symmetric positive definite: Cholesky (LAPACK
+                # dposv directly: the NumPy wrapper's overhead dominates at this size)
+                _, db, info = _dposv(Hb, gc[c])
+                if info != 0:
+                    db = np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+                db = -db
+                delta[c] += db
+                gc += H[:, c] @ db
+        state = trial(delta)
+        if state is not None:
+            return state, max(mu * 0.1, _MU_MIN)
+        mu *= 10.0
+    return None, mu
 
 
 # ------------------------------------------------------------------------------------------
@@ -40,7 +127,7 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None):
+                 prior: PriorTerm | None = None, *, sweeps: int = 1, focal_range=None):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = f
@@ -49,10 +136,9 @@ class _Solver:
         self.camera = camera
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
-        self.sweeps = 1
+        self.sweeps = int(sweeps)
         self.last_cost = float("nan")
-        self.focal_range = None
-        self._cols: dict = {}
+        self.focal_range = focal_range
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -84,14 +170,6 @@ class _Solver:
         pf = self.p_fixed
         b = self.setup.basis
         return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
-
-    def _bounded(self, params: np.ndarray) -> np.ndarray:
-        """Camera parameters with an estimated pinhole focal length kept in ``focal_range``
-        (:func:`candidefit.fit.checks.focal_bounds`): a face that looks orthographic would let it
-        run away towards infinity."""
-        if self.focal_range is not None and params.size == 7:
-            params[6] = min(max(params[6], self.focal_range[0]), self.focal_range[1])
-        return params
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
@@ -137,72 +215,54 @@ class _Solver:
 
     # iterations ------------------------------------------------------------------------------
     def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool, cost: float | None = None) -> bool:
-        """One outer iteration: linearise, sweep the blocks (columns of the free vector),
-        accept the step if it lowers Eq. 10. ``cost``: Eq. 10 at the current state, if the caller
-        knows it. Returns False if no decrease could be found."""
+        """One outer iteration: linearise, one damped Gauss–Newton step over the blocks (columns
+        of the free vector, :func:`damped_gauss_newton`), accepted if it lowers Eq. 10. ``cost``:
+        Eq. 10 at the current state, if the caller knows it. Returns False if no decrease could
+        be found."""
         H, g, cost = self._normal_equations(with_camera, cost)
         cam = self.camera
         nc = cam.n_params if with_camera else 0
-        key = (nc,) + tuple(id(b) for b in blocks)  # the block arrays live in the cached setup
-        cols = self._cols.get(key)
-        if cols is None:
-            cols = self._cols[key] = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
-        diag = np.diag(H)
-        floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
-        damps = [diag[c] for c in cols]
-        free = self.setup.free
-        for _try in range(8):
-            delta = np.zeros(H.shape[0])
-            gc = g.copy()
-            for c, damp in [cd for _ in range(self.sweeps) for cd in zip(cols, damps)]:
-                Hb = H[c[:, None], c]
-                Hb.flat[::c.size + 1] += self.mu * damp + floor
-                # the damped normal equations are symmetric positive definite: Cholesky (LAPACK
-                # dposv directly: the NumPy wrapper's overhead dominates at this size)
-                _, db, info = _dposv(Hb, gc[c])
-                if info != 0:
-                    db = np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
-                db = -db
-                delta[c] += db
-                gc += H[:, c] @ db
+        cols = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
+        setup = self.setup
+
+        def trial(delta: np.ndarray):
             dp = delta[nc:]
-            if not nc:
-                cam_new = cam
-            elif isinstance(cam, cams.ProjectiveCamera):
-                cam_new = cams.ProjectiveCamera._trusted(cam.P.ravel() + delta[:nc])
-            else:
-                try:
-                    cam_new = cam.with_params(self._bounded(cam.params + delta[:nc]))
-                except InputError:
-                    self.mu *= 10.0
-                    continue
+            try:
+                cam_new = stepped_camera(cam, delta[:nc], self.focal_range) if nc else cam
+            except InputError:
+                return None
             X_new = self.X + self.B_free @ dp
             c_new = self.landmark_cost(cam_new, X_new)
+            e1n = e2n = None
             if self.lam:
-                tri = self.setup.free_triangles
-                de = self.setup.free_de12_t @ dp  # (T_f, 6): changes of e1 and e2
+                tri = setup.free_triangles
+                de = setup.free_de12_t @ dp  # (T_f, 6): changes of e1 and e2
                 e1n, e2n = self.e1.copy(), self.e2.copy()
                 e1n[tri] += de[:, :3]
                 e2n[tri] += de[:, 3:]
                 c_new += self.lam * self.prior_value(e1n, e2n)
-            if np.isfinite(c_new) and c_new <= cost:
-                self.last_cost = c_new
-                self.camera, self.X = cam_new, X_new
-                self.p[free] += dp
-                if self.lam:
-                    self.e1, self.e2 = e1n, e2n
-                else:
-                    self.e1, self.e2 = self.setup.prior.edges(self.p)
-                self.mu = max(self.mu * 0.1, 1e-9)
-                return True
-            self.mu *= 10.0
-        return False
+            if not (np.isfinite(c_new) and c_new <= cost):
+                return None
+            return c_new, cam_new, X_new, dp, e1n, e2n
+
+        state, self.mu = damped_gauss_newton(H, g, cols, self.mu, trial, self.sweeps)
+        if state is None:
+            return False
+        self.last_cost, self.camera, self.X, dp, e1n, e2n = state
+        self.p[setup.free] += dp
+        if self.lam:
+            self.e1, self.e2 = e1n, e2n
+        else:
+            self.e1, self.e2 = setup.prior.edges(self.p)
+        return True
 
     # the camera step -----------------------------------------------------------------------
-    def camera_step(self, kind: str) -> None:
-        """Re-estimate the camera from the current ``v̂_I``: the normalised DLT for the
-        projective camera (kept only if it lowers the landmark error), LM steps otherwise."""
-        if kind == "projective":
+    def camera_step(self) -> None:
+        """Re-estimate the camera from the current ``v̂_I`` (the camera step of the paper's
+        alternation): the normalised DLT for the projective camera (kept only if it lowers the
+        landmark error), up to 5 damped Gauss–Newton steps in the camera parameters otherwise."""
+        cam = self.camera
+        if isinstance(cam, cams.ProjectiveCamera):
             try:
                 new = cams.ProjectiveCamera._trusted(cams.estimate_projective_dlt(self.X, self.f, validate=False))
             except InputError:
@@ -210,7 +270,7 @@ class _Solver:
             if self.landmark_cost(new) <= self.landmark_cost():
                 self.camera = new
             return
-        cam = self.camera
+        # (geometry's Camera.reestimated takes this over)
         mu = 1e-3
         for _ in range(5):
             x, _Jx, Jc = cam.linearize(self.X)
@@ -219,7 +279,7 @@ class _Solver:
             H, g = J.T @ J, J.T @ r
             step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
             try:
-                new = cam.with_params(self._bounded(cam.params + step))
+                new = stepped_camera(cam, step, self.focal_range)
             except InputError:
                 break
             if self.landmark_cost(new) < float(r @ r):

@@ -12,6 +12,7 @@ colouring, trying a fixed list of strategies and keeping the one with the fewest
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +21,7 @@ from candidefit.errors import InputError
 
 __all__ = [
     "LAMBDA_C_DEFAULT",
+    "check_lambda_c",
     "SubsetSplit",
     "restrict_rows",
     "estimable_columns",
@@ -30,6 +32,32 @@ __all__ = [
 
 #: Default correlation threshold λ_c (see docs/evaluation.md for the sweep that chose it).
 LAMBDA_C_DEFAULT = 0.3
+
+
+
+def check_lambda_c(lambda_c) -> float:
+    """``λ_c`` as a float in (0, 1] (the one validation of the correlation threshold).
+
+    Parameters
+    ----------
+    lambda_c : real number
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        ``param='lambda_c'``: not a real number, or outside (0, 1].
+    """
+    if isinstance(lambda_c, (bool, np.bool_)) or not isinstance(lambda_c, numbers.Real):
+        raise InputError(f"lambda_c must be a real number, got {lambda_c!r}", param="lambda_c")
+    v = float(lambda_c)
+    if not 0.0 < v <= 1.0:
+        raise InputError(f"lambda_c must be in (0, 1], got {lambda_c!r}", param="lambda_c")
+    return v
+
 
 _STRATEGIES = ("largest_first", "DSATUR", "smallest_last", "independent_set",
                "connected_sequential_bfs")
@@ -83,8 +111,7 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
     """
     import networkx as nx
 
-    if not 0.0 < lambda_c <= 1.0:
-        raise InputError(f"lambda_c must be in (0, 1], got {lambda_c}")
+    lambda_c = check_lambda_c(lambda_c)
     C = np.asarray(C)
     k = C.shape[0]
     if k == 0:
@@ -92,7 +119,7 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
     G = nx.Graph()
     G.add_nodes_from(range(k))
     iu, ju = np.nonzero(np.triu(np.abs(C) >= lambda_c, 1))
-    G.add_edges_from(zip(iu.tolist(), ju.tolist()))
+    G.add_edges_from(zip(iu.tolist(), ju.tolist(), strict=True))
     best = None
     for strategy in _STRATEGIES:
         col = nx.greedy_color(G, strategy=strategy)

@@ -33,7 +33,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.options import FitOptions
+from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
@@ -175,10 +175,7 @@ class ImageFit:
 
 
 def _fit_options(options: FitOptions | None, fit_kwargs: dict) -> FitOptions:
-    try:
-        return replace(options or FitOptions(), **fit_kwargs).validated()
-    except TypeError as exc:  # an unknown keyword
-        raise InputError(f"unknown fit option: {exc}") from None
+    return merge_options(options, fit_kwargs)
 
 
 def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:

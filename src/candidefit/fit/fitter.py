@@ -1,0 +1,412 @@
+"""The estimator of Eq. 10 as an object: :class:`Fitter` validates its options and scheme and
+precomputes the :class:`~candidefit.fit.setup.FitSetup` once, then fits any number of faces.
+
+Every fit runs one skeleton: validate the input -> prepare the :class:`Problem` (start
+parameters, start camera, prior weight) -> run the method's procedure
+(:data:`candidefit.fit.procedures.PROCEDURES`, ``Method.procedure``) -> build the
+:class:`~candidefit.fit.result.FitResult` (:func:`_build_result`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.fit import checks
+from candidefit.fit.options import FitOptions, merge_options
+from candidefit.fit.procedures import PROCEDURES, FitState, Problem
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
+from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.setup import FitSetup, prepare
+from candidefit.model.candide import CandideModel
+from candidefit.model.lookup import load_model
+
+__all__ = [
+    "Fitter",
+    "effective_lambda",
+]
+
+#: Landmark coordinates must lie within ±COORDINATE_MAX_PX pixels (no image is that large;
+#: beyond, the camera estimates lose the digits they need).
+COORDINATE_MAX_PX = 1e6
+#: The feature points' RMS radius must be at least this many pixels, and at least
+#: ``MIN_RELATIVE_SPREAD`` of their largest coordinate magnitude (measured: below, the
+#: projective fit's error grows by more than a third).
+MIN_RADIUS_PX = 1e-3
+MIN_RELATIVE_SPREAD = 1e-6
+#: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
+#: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
+REFERENCE_RADIUS_PX = 50.0
+
+def _real_array(value, name: str) -> np.ndarray:
+    """``value`` as a float array: real numbers only (floats, or integers of at least 16 bits);
+    bools, complex numbers, strings, None/objects and 8-bit integers (whose values have likely
+    wrapped around) are an InputError naming ``name``."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError) as exc:  # ragged nesting
+        raise InputError(f"{name} must be a numeric array: {exc}", param=name) from None
+    kind = a.dtype.kind
+    if kind == "f" or (kind in "iu" and a.dtype.itemsize >= 2):
+        return a.astype(float)
+    what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "Python objects",
+            "i": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
+            "u": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
+            }.get(kind, f"values of type {a.dtype}")
+    raise InputError(f"{name} must be real numbers (floats or integers of 16 bits or more), got {what}", param=name)
+
+
+def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
+    """The landmarks as an (M, 2) float array; InputError (``param='landmarks'``) for a wrong
+    type, shape or count, infinite values, or coordinates beyond ±COORDINATE_MAX_PX. NaN
+    marks a missing point (allowed where the scheme has no model vertex)."""
+    f_all = _real_array(landmarks, "landmarks")
+    if f_all.ndim != 2 or f_all.shape[1] != 2:
+        raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}", param="landmarks")
+    if f_all.shape[0] != scheme.n_points:
+        raise InputError(f"{f_all.shape[0]} landmarks given, but the scheme {scheme.name!r} has "
+                         f"{scheme.n_points} points", param="landmarks")
+    if np.any(np.isinf(f_all)):
+        bad = np.flatnonzero(np.any(np.isinf(f_all), axis=1))
+        raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are infinite",
+                         param="landmarks")
+    big = np.abs(np.nan_to_num(f_all)) > COORDINATE_MAX_PX
+    if big.any():
+        bad = np.flatnonzero(big.any(axis=1))
+        raise InputError(f"landmark coordinates must lie within ±{COORDINATE_MAX_PX:g} px; point(s) "
+                         f"{bad.tolist()[:10]} reach {np.abs(np.nan_to_num(f_all)).max():.3g} px", param="landmarks")
+    return f_all
+
+
+def _check_spread(f: np.ndarray, indices: np.ndarray) -> None:
+    """InputError (``param='landmarks'``) when the used feature points f (n, 2) are too close
+    together for their coordinates' precision, or (nearly) on one line; names the check and,
+    when one point alone spoils the spread, that point (``indices``: their scheme indices)."""
+    rho = checks.rms_radius(f)
+    need = max(MIN_RADIUS_PX, MIN_RELATIVE_SPREAD * float(np.abs(f).max()))
+    if not rho >= need:
+        raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
+                         f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
+                         "(check 'spread': are they in pixels?)", param="landmarks")
+    sv = np.linalg.svd((f - f.mean(axis=0)) / rho, compute_uv=False)
+    if sv[1] <= 1e-6 * sv[0]:
+        # one far-off point makes the rest look like a line: name it
+        d = np.linalg.norm(f - np.median(f, axis=0), axis=1)
+        k = int(np.argmax(d))
+        rest = np.delete(f, k, axis=0)
+        sv_rest = np.linalg.svd(rest - rest.mean(axis=0), compute_uv=False)
+        if sv_rest[1] > 1e-6 * sv_rest[0]:
+            raise InputError(f"landmark {int(indices[k])} at ({f[k, 0]:.4g}, {f[k, 1]:.4g}) lies {d[k]:.3g} px "
+                             f"from the others, whose spread is {sv_rest[0] / math.sqrt(len(rest)):.3g} px; "
+                             "the points are degenerate (check 'collinear': the second singular value of the "
+                             f"centred points is {sv[1] / sv[0]:.1e} of the first)", param="landmarks")
+        raise InputError("the feature points lie on one line (check 'collinear': the second singular value of "
+                         f"the centred points is {sv[1] / sv[0]:.1e} of the first, limit 1e-6); no camera can "
+                         "be estimated", param="landmarks")
+
+
+def _check_image_size(image_size) -> tuple[int, int] | None:
+    """``image_size`` as two positive whole numbers (width, height), or InputError."""
+    if image_size is None:
+        return None
+    try:
+        bools = any(isinstance(v, (bool, np.bool_)) for v in image_size)
+    except TypeError:  # not a sequence
+        bools = True
+    a = _real_array(image_size, "image_size")
+    if bools or a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(a != np.round(a)) or np.any(a < 1) \
+            or np.any(a > COORDINATE_MAX_PX):
+        raise InputError(f"image_size must be two whole numbers (width, height) in [1, {COORDINATE_MAX_PX:g}] "
+                         f"pixels, got {image_size!r}", param="image_size")
+    return int(a[0]), int(a[1])
+
+
+def _check_initial(initial, model: CandideModel) -> None:
+    """A warm start must be a finite FitResult of this model's parameter count (or any object
+    with ``shape``, ``animation`` and ``camera``, the camera None or a finite camera)."""
+    if initial is None:
+        return
+    if not all(hasattr(initial, a) for a in ("shape", "animation", "camera")):
+        raise InputError(f"initial must be a FitResult (a previous fit), got {type(initial).__name__}",
+                         param="initial")
+    shape, anim = _real_array(initial.shape, "initial"), _real_array(initial.animation, "initial")
+    if shape.shape != (model.n_shape_units,) or anim.shape != (model.n_animation_units,):
+        raise InputError(f"initial has {shape.size} shape and {anim.size} animation parameters; the model has "
+                         f"{model.n_shape_units} and {model.n_animation_units}", param="initial")
+    matrix = getattr(initial.camera, "matrix", None)  # a camera of another kind is not used
+    cam_ok = matrix is None or bool(np.all(np.isfinite(np.asarray(matrix, dtype=float))))
+    if not (np.all(np.isfinite(shape)) and np.all(np.isfinite(anim)) and cam_ok
+            and getattr(initial, "finite", True)):
+        raise InputError("initial contains NaN or infinite values (a failed fit cannot be a warm start)",
+                         param="initial")
+
+
+def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = True) -> float:
+    """The prior weight used for feature points ``f`` (M, 2): ``λ_t·(ρ/ρ_ref)²``.
+
+    Dividing Eq. 10 by ``(ρ/ρ_ref)²`` expresses the landmark term in pixels of the reference
+    face (RMS radius ``ρ_ref`` = :data:`REFERENCE_RADIUS_PX`), so the same ``λ_t`` means the
+    same trade-off for a face 40 px or 400 px wide; the minimiser is that of
+    ``Σ‖v′ − f‖² + λ_t·(ρ/ρ_ref)²·g``.
+    """
+    if not scale_invariant:
+        return float(lambda_t)
+    rho2 = float(np.mean(np.sum((f - f.mean(axis=0)) ** 2, axis=1)))
+    return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
+
+
+
+
+#: Feature points each camera kind needs at least (the DLT: 6; the others: 4).
+MIN_POINTS = {"projective": 6, "pinhole": 4, "weak": 4}
+
+
+class Fitter:
+    """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10).
+
+    The options and the scheme are validated, and the :class:`~candidefit.fit.setup.FitSetup`
+    (subsets ``U_k``, the prior's edge derivatives, the contour candidates) computed, once, when
+    the Fitter is made; a fixed-shape setup when the first fit with ``fixed_shape`` needs it.
+
+    Parameters
+    ----------
+    model : CandideModel, optional
+        Default: :func:`candidefit.model.lookup.load_model`.
+    scheme : str or LandmarkScheme
+        ``ibug68``, ``ibug49``, ``all``, a CSV path, or a scheme object.
+    options : FitOptions, optional
+        Method and parameters.
+    **overrides
+        Fields of :class:`FitOptions` overriding ``options`` (e.g. ``method="A6-WP"``).
+
+    Raises
+    ------
+    InputError
+        A bad ``model``, ``scheme`` or option (``param`` names it).
+    """
+
+    def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
+                 options: FitOptions | None = None, **overrides):
+        if model is None:
+            model = load_model()
+        elif not isinstance(model, CandideModel):
+            raise InputError(f"model must be a CandideModel, got {type(model).__name__}", param="model")
+        if not isinstance(scheme, LandmarkScheme):
+            scheme = get_scheme(scheme, model)
+        self.model = model
+        self.scheme = scheme
+        self.options = merge_options(options, overrides)
+        self.kind = self.options.camera_kind
+        self._setups: dict[bool, FitSetup] = {False: prepare(model, scheme, self.options)}
+        self.method = self._setups[False].method
+        self.term = self._setups[False].prior.term(self.options.prior, angle_deg=self.options.prior_angle,
+                                                   hinge_weight=self.options.prior_hinge_weight)
+
+    def setup(self, fixed_shape: bool = False) -> FitSetup:
+        """The precomputed setup (with the shape held fixed: made at its first use)."""
+        if fixed_shape not in self._setups:
+            self._setups[fixed_shape] = prepare(self.model, self.scheme, self.options, fix_shape=fixed_shape)
+        return self._setups[fixed_shape]
+
+    # ------------------------------------------------------------------------------------------
+    def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: FitResult | None = None,
+            fixed_shape=None) -> FitResult:
+        """Fit one face (Eq. 10 with the Fitter's method).
+
+        Parameters
+        ----------
+        landmarks : array_like (M, 2)
+            Feature points in pixels, in the order of the scheme (M = ``scheme.n_points``);
+            NaN where a point is missing (allowed where the scheme has no model vertex).
+        image_size : (width, height), optional
+            Needed for the pinhole camera's default principal point; validated if given.
+        initial : FitResult, optional
+            Warm start (e.g. the previous video frame): its parameters, and its camera when it
+            is of the same kind, are the starting point.
+        fixed_shape : array_like (14,), optional
+            Hold the shape parameters at these values and estimate only pose and action
+            parameters.
+
+        Returns
+        -------
+        FitResult
+            See :func:`candidefit.fit.fitting.fit_landmarks`.
+
+        Raises
+        ------
+        InputError
+            Naming the argument (see :func:`candidefit.fit.fitting.fit_landmarks`).
+        """
+        t_start = time.perf_counter()
+        problem, f_all = self._problem(landmarks, image_size, initial, fixed_shape)
+        numeric: list[str] = []
+        with checks.numeric_warnings(numeric):
+            state = self._run(problem)
+        return _build_result(self, problem, state, numeric, t_start)
+
+    def fit_many(self, batch: Iterable, jobs: int = 1) -> list[FitResult]:
+        """Fit many faces, in ``jobs`` worker processes (one BLAS thread each).
+
+        Parameters
+        ----------
+        batch : iterable
+            Landmark arrays (M, 2), or ``(landmarks, image_size)`` tuples.
+        jobs : int
+            Worker processes (1: in this process).
+
+        Returns
+        -------
+        list of FitResult
+            In the order of ``batch``; the same as ``[fit(x) for x in batch]``.
+
+        Raises
+        ------
+        InputError
+            ``jobs`` is not a whole number >= 1, or a face's input is bad (the first).
+        """
+        from threadpoolctl import threadpool_limits
+
+        if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+            raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
+        tasks = [(i, *_batch_item(item)) for i, item in enumerate(batch)]
+        if jobs == 1 or len(tasks) <= 1:
+            with threadpool_limits(1):
+                return [self.fit(lm, size) for _, lm, size in tasks]
+        from candidefit.util.workers import run_in_workers
+
+        out: list = [None] * len(tasks)
+        for i, r in run_in_workers(_fit_task, tasks, min(int(jobs), len(tasks)), initializer=_set_worker_fitter,
+                                   initargs=(self,), what="a fit_many"):
+            if isinstance(r, InputError):
+                raise r
+            out[i] = r
+        return out
+
+    # the skeleton ---------------------------------------------------------------------------
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[Problem, np.ndarray]:
+        """Validate one fit's input and prepare its :class:`Problem`."""
+        model, options, kind = self.model, self.options, self.kind
+        image_size = _check_image_size(image_size)
+        f_all = _check_landmarks(landmarks, self.scheme)
+        _check_initial(initial, model)
+        if fixed_shape is not None:
+            fixed_shape = _real_array(fixed_shape, "fixed_shape")
+            if fixed_shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(fixed_shape)):
+                raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers", param="fixed_shape")
+        setup = self.setup(fixed_shape is not None)
+        f = f_all[setup.point_indices]
+        if not np.all(np.isfinite(f)):
+            bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
+            raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
+                             param="landmarks")
+        n_needed = MIN_POINTS[kind]
+        if f.shape[0] < n_needed:
+            raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
+                             f"at least {n_needed}", param="landmarks")
+        _check_spread(f, setup.point_indices)
+        if kind == "projective" and not setup.spans_3d:
+            raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
+                             "plane; the projective camera (DLT) cannot be estimated", param="scheme")
+        if kind == "pinhole" and options.principal_point is None and image_size is None:
+            raise InputError("the pinhole camera needs image_size or principal_point", param="image_size")
+        # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
+        K = setup.basis.shape[2]
+        p0 = np.zeros(K)
+        camera0 = None
+        if initial is not None:
+            p0[:setup.n_shape] = initial.shape
+            p0[setup.n_shape:] = initial.animation
+            keep = np.zeros(K, dtype=bool)
+            keep[setup.free] = True
+            p0[~keep] = 0.0
+            if getattr(initial.camera, "kind", _camera_kind(initial.camera)) == kind:
+                camera0 = initial.camera
+        if fixed_shape is not None:
+            p0[:setup.n_shape] = fixed_shape
+        # the face size for the scale-invariant prior weight: every given (finite) feature point
+        given = f_all[np.all(np.isfinite(f_all), axis=1)]
+        lam = effective_lambda(given, options.lambda_t, options.scale_invariant) if self.method.prior else 0.0
+        return Problem(setup, f, options, kind, image_size, p0, camera0, lam, self.term), f_all
+
+    def _run(self, problem: Problem) -> FitState:
+        """The method's procedure."""
+        return PROCEDURES[self.method.procedure](problem)
+
+
+def _camera_kind(camera) -> str | None:
+    """The kind of a camera (until geometry's cameras carry ``kind``)."""
+    from candidefit import geometry as cams
+
+    kinds = {cams.ProjectiveCamera: "projective", cams.WeakPerspectiveCamera: "weak", cams.PinholeCamera: "pinhole"}
+    return kinds.get(type(camera))
+
+
+def _build_result(fitter: Fitter, pb: Problem, state: FitState, numeric: list, t_start: float) -> FitResult:
+    """The :class:`FitResult` of a procedure's state (checked: :func:`candidefit.fit.checks.fit_checks`).
+
+    The projected landmarks are ``state.camera.project(state.model_points)`` for every method, and
+    ``mse_px2`` their mean squared distance to the feature points."""
+    setup, options, method, model = pb.setup, pb.options, fitter.method, fitter.model
+    camera, p, X, f = state.camera, state.p, state.model_points, pb.f
+    with checks.numeric_warnings(numeric):
+        proj = camera.project(X)
+        d = proj - f
+        mse = float(np.mean(np.sum(d * d, axis=1)))
+        g_value, flips, flips_w = setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
+    warns, converged = checks.fit_checks(camera, X, f, proj, mse, p, pb.image_size, state.converged,
+                                         state.iterations, numeric)
+    ks = setup.n_shape
+    parameters = FitParameters.for_model(
+        model, p[:ks].copy(), p[ks:].copy(),
+        estimated_shape=tuple(int(i) for i in setup.free if i < ks),
+        estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
+        non_estimable_shape=setup.shape_split.non_estimable,
+        non_estimable_animation=setup.non_estimable_animation,
+        shape_subsets=setup.shape_split.subsets,
+        animation_subsets=setup.animation_split.subsets)
+    diagnostics = FitDiagnostics(
+        mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
+        e_flip=flips, e_flipw=flips_w, prior=g_value, cost_history=tuple(state.history),
+        iterations=state.iterations, converged=converged, time_s=time.perf_counter() - t_start,
+        lambda_t=options.lambda_t if method.prior else 0.0, lambda_t_effective=state.lambda_used,
+        lambda_c=options.lambda_c, contour=options.contour, fit_warnings=tuple(warns))
+    mesh = FitMesh(v_hat=model.vertices + (setup.basis @ p), triangles=model.triangles, model_points=X,
+                   landmarks=f, projected_landmarks=proj, landmark_indices=setup.point_indices.copy())
+    return FitResult(
+        method=method.name if options.camera in (None, method.camera) else f"{method.name}[{pb.kind}]",
+        camera=camera, parameters=parameters, diagnostics=diagnostics, mesh=mesh,
+        image_size=pb.image_size, focal_length=options.focal_length)
+
+
+# ------------------------------------------------------------------------------------------
+# fit_many's workers
+# ------------------------------------------------------------------------------------------
+
+def _batch_item(item) -> tuple:
+    """``(landmarks, image_size)`` of a batch item: a ``(landmarks, image_size)`` tuple, or landmarks."""
+    if isinstance(item, tuple) and len(item) == 2:
+        return item
+    return item, None
+
+
+#: The Fitter of a fit_many worker process (set by its initializer, read by :func:`_fit_task`).
+_worker_fitter: Fitter | None = None
+
+
+def _set_worker_fitter(fitter: Fitter) -> None:
+    global _worker_fitter
+    _worker_fitter = fitter
+
+
+def _fit_task(task):
+    """``(index, result)`` of a fit_many task ``(index, landmarks, image_size)``; a bad input is
+    returned (as the InputError), for the caller to raise."""
+    i, landmarks, image_size = task
+    try:
+        return i, _worker_fitter.fit(landmarks, image_size)
+    except InputError as exc:
+        return i, exc
