@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.evaluation.synthetic import generate_faces
-from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
@@ -68,11 +68,11 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "methods": {}}
     with threadpool_limits(limits=1):
         for name in methods:
-            fit_landmarks(faces[0], scheme, model, method=name, image_size=(640, 480))  # warm-up
+            fitter = Fitter(model, scheme, method=name)  # the setup, precomputed once per method
+            fitter.fit(faces[0], image_size=(640, 480))  # warm-up
             times, mses, flips = [], [], []
             for f in faces:
-                ms, r = _best_ms(lambda: fit_landmarks(f, scheme, model, method=name, image_size=(640, 480)),
-                                 repeat)
+                ms, r = _best_ms(lambda: fitter.fit(f, image_size=(640, 480)), repeat)
                 times.append(ms)
                 mses.append(r.mse_px2)
                 flips.append(r.e_flip)
@@ -123,13 +123,14 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     model_contour = eos.fitting.ModelContour.load(str(eos_dir / "sfm_model_contours.json"))
 
     t_eos, t_ours = [], []
+    fitter = Fitter(model, scheme)
     with threadpool_limits(limits=1):
         for f in faces:
             lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
             w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
             t_eos.append(_best_ms(lambda: eos.fitting.fit_shape_and_pose(
                 morph, lms, mapper, w, h, edges, contour, model_contour), repeat)[0])
-            fit_landmarks(f, scheme, model)
-            t_ours.append(_best_ms(lambda: fit_landmarks(f, scheme, model), repeat)[0])
+            fitter.fit(f)
+            t_ours.append(_best_ms(lambda: fitter.fit(f), repeat)[0])
     return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}

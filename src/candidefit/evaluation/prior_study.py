@@ -51,7 +51,7 @@ from candidefit.evaluation.synthetic import (
     generate_face,
     max_displacement,
 )
-from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.fitter import Fitters
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -193,7 +193,7 @@ def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, 
     synth = [generate_face(model, ibug, ss, SyntheticConfig(), index=i)
              for i, ss in enumerate(face_seeds(seed, trials))]
     return {"model": model, "muct": scheme, "ibug": ibug, "frontal": frontal, "cameras": cameras,
-            "synthetic": synth}
+            "synthetic": synth, "fitters": Fitters(model)}
 
 
 def _init(*args):
@@ -208,8 +208,8 @@ def _run_indexed(task: tuple[int, StudyConfig]) -> tuple[int, dict]:
 
 
 def _fit_muct(face, scheme, model, kw):
-    return fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(scheme), model,
-                         image_size=face.image_size, **kw)
+    return _DATA["fitters"].fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(scheme), model,
+                                          image_size=face.image_size, **kw)
 
 
 def _run_config(config: StudyConfig) -> dict:
@@ -223,8 +223,8 @@ def _run_config(config: StudyConfig) -> dict:
     used = model.used_vertices
     vmse, smse, sflip = [], [], []
     for face in d["synthetic"]:
-        r = fit_landmarks(face.landmarks, d["ibug"], model, image_size=face.image_size,
-                          contour=face.contour, **kw)
+        r = d["fitters"].fit_landmarks(face.landmarks, d["ibug"], model, image_size=face.image_size,
+                                       contour=face.contour, **kw)
         a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
         vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
         smse.append(r.mse_px2)

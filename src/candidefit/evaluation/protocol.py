@@ -64,6 +64,7 @@ from candidefit.evaluation.synthetic import (
     max_displacement,
     noise_floor,
 )
+from candidefit.fit.fitter import Fitters
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
@@ -510,15 +511,18 @@ _WORKER: dict = {}
 
 
 def _init_worker(model: CandideModel) -> None:
-    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model."""
+    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model and
+    its Fitters (one precomputed setup per scheme and configuration)."""
     _WORKER["model"] = model
+    _WORKER["fitters"] = Fitters(model)
 
 
 def _run_task(task):
     kind, index, payload, scheme, syn_config, configs = task
     model = _WORKER["model"]
     face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
-    return index, evaluate_face(face, configs, model, scheme, index, with_params=kind == "muct")
+    return index, evaluate_face(face, configs, model, scheme, index, fit=_WORKER["fitters"].fit_landmarks,
+                                with_params=kind == "muct")
 
 
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
@@ -624,7 +628,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     total = len(tasks)
     if config.jobs == 1 or total <= 1:
         with threadpool_limits(1):
-            _WORKER["model"] = model
+            _init_worker(model)
             try:
                 for task in tasks:
                     i, recs = _run_task(task)
@@ -632,7 +636,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                     if progress:
                         progress(len(results), total)
             finally:
-                _WORKER.pop("model", None)
+                _WORKER.clear()
     else:
         from contextlib import closing
 

@@ -27,6 +27,7 @@ from candidefit.model.lookup import load_model
 
 __all__ = [
     "Fitter",
+    "Fitters",
     "effective_lambda",
 ]
 
@@ -335,6 +336,51 @@ class Fitter:
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""
         return PROCEDURES[self.method.procedure](problem)
+
+
+class Fitters:
+    """The Fitters of one model for many (scheme, options) pairs, each made at its first use and
+    kept by this object: a caller that fits many faces (an evaluation, a video) holds one, so
+    that fits with the same scheme and options share one precomputed setup.
+
+    Parameters
+    ----------
+    model : CandideModel, optional
+        Default: :func:`candidefit.model.lookup.load_model`.
+    """
+
+    def __init__(self, model: CandideModel | None = None):
+        self.model = load_model() if model is None else model
+        self._fitters: dict[tuple, Fitter] = {}
+
+    def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None,
+            **overrides) -> Fitter:
+        """The Fitter of ``scheme`` and ``options`` with ``overrides`` (see :class:`Fitter`)."""
+        if not isinstance(scheme, LandmarkScheme):
+            scheme = get_scheme(scheme, self.model)
+        opts = merge_options(options, overrides)
+        key = (scheme.name, scheme.n_points, tuple(np.asarray(scheme.point_indices).tolist()),
+               tuple(np.asarray(scheme.vertex_indices).tolist()), tuple(np.asarray(scheme.contour).tolist()), opts)
+        fitter = self._fitters.get(key)
+        if fitter is None:
+            fitter = self._fitters[key] = Fitter(self.model, scheme, opts)
+        return fitter
+
+    def fit_landmarks(self, landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
+                      options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
+                      initial: FitResult | None = None, fixed_shape=None, **kwargs) -> FitResult:
+        """:func:`candidefit.fit.fitting.fit_landmarks` through these Fitters (``model``, if
+        given, must be this object's model).
+
+        Raises
+        ------
+        InputError
+            ``model`` is another model, or as :func:`~candidefit.fit.fitting.fit_landmarks`.
+        """
+        if model is not None and model is not self.model:
+            raise InputError("model must be the model these Fitters were made for", param="model")
+        return self.get(scheme, options, **kwargs).fit(landmarks, image_size=image_size, initial=initial,
+                                                       fixed_shape=fixed_shape)
 
 
 def _camera_kind(camera) -> str | None:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.fit.fitting import fit_landmarks
+from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
@@ -214,6 +214,7 @@ def fit_image(
     fixed_shape: np.ndarray | None = None,
     min_score: float | None = None,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
+    fitters: Fitters | None = None,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -249,6 +250,9 @@ def fit_image(
     max_pixels : int or None
         An image file of more pixels is refused before it is decoded (0 or None: no limit;
         see :func:`candidefit.photo.imaging.read_image`).
+    fitters : Fitters, optional
+        The model's Fitters to fit with (a caller fitting many images, e.g. a video's frames,
+        passes one so that the setup is precomputed once); default: new ones.
 
     Returns
     -------
@@ -264,6 +268,7 @@ def fit_image(
     t0 = time.perf_counter()
     model = model if model is not None else load_model()
     opts = _fit_options(options, fit_kwargs)
+    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
     timing = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
     if image is not None:
         img, source = _load_image(image, max_pixels)
@@ -316,8 +321,8 @@ def fit_image(
     faces = []
     for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
         t = time.perf_counter()
-        res = fit_landmarks(lm, scheme=sch, model=model, options=opts, image_size=size,
-                            initial=initial if k == 0 else None, fixed_shape=fixed_shape)
+        res = fitters.fit_landmarks(lm, scheme=sch, options=opts, image_size=size,
+                                    initial=initial if k == 0 else None, fixed_shape=fixed_shape)
         t_fit = time.perf_counter() - t
         timing["fit"] += t_fit
         faces.append(FaceFit(res, lm, sch.name, tuple(float(v) for v in box), conf,
@@ -704,12 +709,13 @@ class WarmStartGuard:
 
 
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
-                fixed_shape: np.ndarray | None) -> ImageFit:
+                fixed_shape: np.ndarray | None, fitters: Fitters | None = None) -> ImageFit:
     """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
     face = fit.faces[0]
     t = time.perf_counter()
-    res = fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), model=model,
-                        options=options, image_size=fit.image_size, fixed_shape=fixed_shape)
+    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
+    res = fitters.fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), options=options,
+                                image_size=fit.image_size, fixed_shape=fixed_shape)
     t_fit = time.perf_counter() - t
     cold = replace(face, result=res, timing={**face.timing, "fit": face.timing["fit"] + t_fit})
     return replace(fit, faces=(cold, *fit.faces[1:]),
@@ -720,7 +726,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       previous: FitResult | None, guard: WarmStartGuard | None,
                       fixed_shape: np.ndarray | None = None,
                       leak: float = WARM_START_LEAK,
-                      min_score: float | None = None) -> tuple[ImageFit, bool, str | None]:
+                      min_score: float | None = None,
+                      fitters: Fitters | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
 
     Parameters
@@ -736,7 +743,7 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     fixed_shape : ndarray (14,), optional
     leak : float
         See :func:`warm_start_point`.
-    min_score : float, optional
+    min_score, fitters : optional
         As for :func:`fit_image`.
 
     Returns
@@ -748,8 +755,9 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
         The guard's reason when a warm start was rejected (the frame was then fitted cold).
     """
     start = warm_start_point(previous, leak) if previous is not None else None
+    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
     fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
-                    min_score=min_score)
+                    min_score=min_score, fitters=fitters)
     if not fit.faces:
         return fit, False, None
     if start is None:
@@ -757,7 +765,7 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     reason = guard.rejection(fit.faces[0]) if guard is not None else None
     if reason is None:
         return fit, True, None
-    return _refit_cold(fit, model, options, fixed_shape), False, reason
+    return _refit_cold(fit, model, options, fixed_shape, fitters), False, reason
 
 
 def table_columns(model: CandideModel) -> list[str]:
@@ -1029,6 +1037,7 @@ def track_video(
         fixed_shape: np.ndarray | None = None
         previous: FitResult | None = None
         guard = WarmStartGuard()
+        fitters = Fitters(model)  # one precomputed setup for all frames
         rejected: list[tuple[int, str]] = []
         fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                        previous=[f"{stem}_track.partial.json"])
@@ -1045,7 +1054,7 @@ def track_video(
                     break
                 fit, warm, reason = fit_tracked_frame(frame, detector, model, opts,
                                                       previous if warm_start else None, guard, fixed_shape,
-                                                      min_score=min_score)
+                                                      min_score=min_score, fitters=fitters)
                 face = fit.faces[0] if fit.faces else None
                 previous = face.result if face is not None else None
                 if reason is not None:
