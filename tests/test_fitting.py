@@ -113,13 +113,32 @@ def test_noise_floor(model):
     assert r.mse_px2 < 1.5 * floor
 
 
+def _camera_only_rmse(model, scheme, f):
+    """RMS error (px) of the best camera-only fit (normalised DLT) to the neutral mesh: what a
+    method that estimated no parameter would reach."""
+    X = model.vertices[scheme.vertex_indices]
+    cam = cams.ProjectiveCamera(cams.estimate_projective_dlt(X, f[scheme.point_indices]))
+    return float(np.sqrt(np.mean(np.sum((cam.project(X) - f[scheme.point_indices]) ** 2, axis=1))))
+
+
 @pytest.mark.parametrize("method", sorted(METHODS))
 def test_every_method_runs_to_a_sane_result(model, face, method):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
     f = _landmarks(scheme, cam, v, noise=0.5)
     r = fit_landmarks(f, scheme, model, method=method, image_size=SIZE)
-    assert np.isfinite(r.mse_px2) and r.reprojection_rmse_px < 5.0
+    # every method must explain the points clearly better than the camera alone on the neutral
+    # mesh (measured: 3.38 px here; the methods reach 0.31 (DLT) to 2.54 px (A, whose
+    # orthographic camera is the coarsest); the camera-based ones stay below 1.5 px)
+    rmse0 = _camera_only_rmse(model, scheme, f)
+    assert rmse0 > 3.0
+    assert np.isfinite(r.mse_px2) and r.reprojection_rmse_px < 0.85 * rmse0
+    if method not in ("A", "A6"):
+        assert r.reprojection_rmse_px < 0.5 * rmse0
+    # the reported projections are the reported camera's, for every method
+    assert np.allclose(r.camera.project(r.model_points), r.projected_landmarks, rtol=0, atol=1e-9)
+    d_px = r.projected_landmarks - r.landmarks
+    assert r.mse_px2 == pytest.approx(float(np.mean(np.sum(d_px * d_px, axis=1))), rel=1e-12)
     d = r.to_dict()
     json.dumps(d, allow_nan=False)
     for key in ("camera", "shape", "animation", "estimable", "subsets", "e_flip", "e_flipw", "mse_px2",
@@ -238,10 +257,18 @@ def test_too_few_and_degenerate_points(model, face):
     line[scheme.point_indices, 1] = 100.0  # all image points on one line
     with pytest.raises(InputError, match="line"):
         fit_landmarks(line, scheme, model)
-    # all model points on one plane: the DLT cannot determine the camera
-    flat = LandmarkScheme("flat", 4, np.arange(4), np.array([53, 56, 20, 23]))
-    with pytest.raises(InputError):
-        fit_landmarks(np.array([[0.0, 0], [10, 0], [30, 1], [40, 2]]), flat, model)
+    # all model points on one plane (z = -0.328), enough of them (8 >= 6) and their image points
+    # well spread: the fit reaches the coplanar check, the DLT cannot determine the camera
+    plane = np.array([12, 14, 28, 29, 30, 45, 47, 61])
+    assert np.ptp(model.vertices[plane, 2]) == 0.0
+    flat = LandmarkScheme("flat", 8, np.arange(8), plane)
+    pts = cam.project(v)[plane]
+    with pytest.raises(InputError, match="lie on one plane; the projective camera") as exc:
+        fit_landmarks(pts, flat, model)
+    assert exc.value.param == "scheme"
+    # the weak-perspective camera's own estimate refuses the plane as well
+    with pytest.raises(InputError, match="coplanar"):
+        fit_landmarks(pts, flat, model, method="WP-S")
 
 
 def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(model, face):
@@ -268,3 +295,173 @@ def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(
         results = [fitter.fit(pts) for _ in range(2)]
     assert spy.call_count == 1
     assert results[0].reprojection_rmse_px < 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# the Fitter
+# ---------------------------------------------------------------------------------------------
+
+#: DLT-S-lambda on face 0 (seed 0, 0.5 px noise, iBUG-68, 640 x 480) as fitted on main before
+#: the Fitter / procedures restructuring (commit f0f6ed2): the restructuring must not change it.
+_REFERENCE_SHAPE = np.array([
+    0.014320812493127152, -0.20800309789893245, -0.2538896961374656, 0.012863003573108194,
+    0.012241099667265845, -0.43305501635240573, 0.0, 0.04927678591249152, -0.32510331471867404,
+    0.3598842452482672, -0.584325609560566, 0.207400442543587, 0.22955918959409802, 0.40617255301234895,
+])
+_REFERENCE_ANIMATION = np.array([
+    -0.0652130630062729, 0.032460656123925145, 0.031239246176948, -0.018299207678449333,
+    -0.04037676539355706, 0.022136350366693897, -0.01560933603288821, -0.031655941069243056,
+    0.24232395375463298, -0.022041637602389787, -0.04662490436791458, -0.0076458251042463374,
+    -0.00832955046033889, 0.0034881277132376045, 0.000791267113044981, -0.005957114629790059,
+    -0.0019068718226618545, -0.04682183350548916, 0.0021555758777970307, 0.007436809807344027,
+    0.0028223701578892926, 0.001567766622472309, 0.018960078222036263, 0.0052679927093122764,
+    0.019108167829165138, -0.02545062562307414, 0.0, 0.0029633431695057963, 0.0014892253636060943,
+    0.002627628795238157, -0.0006130876533626901, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+    -0.000921346284165462, -0.011832650373454196, 0.0014242669416696606, -0.0004347587920796714,
+    0.009484942735855326, -0.011536998406459099, -0.006805785238770776, 0.0002860677823046762, 0.0, 0.0, 0.0,
+    0.0, -0.00030191462906707097, -0.0001053275495665154, 0.0029091733939042804, 0.00025012821240773643,
+    0.002108231763205162, -0.01655504198446915, 0.0037613950533646094, 0.0005182648687379061,
+    0.0007557341928032014, -0.006366333738024378, 0.0034818841676313907, -0.008320816748070493,
+    -0.002376445505943893, 0.0014536094984700315,
+])
+
+
+def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE)
+    assert r.method == "DLT-S-lambda" and r.iterations == 4 and r.e_flip == 0
+    assert np.allclose(r.shape, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
+    assert np.allclose(r.animation, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
+    assert r.mse_px2 == pytest.approx(1.0575, abs=1e-4)
+
+
+def _same_result(r1, r2):
+    assert np.array_equal(r1.shape, r2.shape) and np.array_equal(r1.animation, r2.animation)
+    assert np.array_equal(r1.camera.matrix, r2.camera.matrix)
+    assert np.array_equal(r1.projected_landmarks, r2.projected_landmarks)
+    assert r1.cost_history == r2.cost_history and r1.iterations == r2.iterations
+
+
+def test_fit_many_in_workers_equals_one_by_one(model):
+    scheme = get_scheme("ibug68", model)
+    batch = []
+    for seed in range(4):
+        s, a, v, cam = _true_face(model, seed)
+        batch.append(_landmarks(scheme, cam, v, noise=0.5, seed=seed))
+    batch[1] = (batch[1], SIZE)  # (landmarks, image_size) pairs may be mixed in
+    fitter = Fitter(model, scheme)
+    one = [fitter.fit(*(b if isinstance(b, tuple) else (b,))) for b in batch]
+    serial = fitter.fit_many(batch, jobs=1)
+    parallel = fitter.fit_many(batch, jobs=2)
+    assert len(serial) == len(parallel) == 4
+    for r1, r2, r3 in zip(one, serial, parallel, strict=True):
+        _same_result(r1, r2)
+        _same_result(r1, r3)
+    assert serial[1].image_size == SIZE and serial[0].image_size is None
+    with pytest.raises(InputError, match="jobs must be"):
+        fitter.fit_many(batch, jobs=0)
+    bad = [batch[0], batch[0][:10]]
+    with pytest.raises(InputError, match="10 landmarks given"):
+        fitter.fit_many(bad, jobs=2)
+
+
+def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
+    from candidefit.fit import fitter as fitter_module
+
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    calls = []
+    real = fitter_module.prepare
+    monkeypatch.setattr(fitter_module, "prepare", lambda *a, **k: calls.append(k) or real(*a, **k))
+    fitter = Fitter(model, scheme, FitOptions(lambda_t=5.0), method="DLT-S")
+    assert fitter.options.method == "DLT-S" and fitter.options.lambda_t == 5.0 and fitter.kind == "projective"
+    results = [fitter.fit(f) for _ in range(3)]
+    assert len(calls) == 1  # one setup for three fits
+    r_fixed = fitter.fit(f, fixed_shape=results[0].shape)
+    fitter.fit(f, fixed_shape=results[0].shape)
+    assert len(calls) == 2 and calls[1] == {"fix_shape": True}  # the fixed-shape setup, once
+    assert np.array_equal(r_fixed.shape, results[0].shape)
+    # the same fit as the wrapper
+    _same_result(results[0], fit_landmarks(f, scheme, model, method="DLT-S", lambda_t=5.0))
+    # bad options are refused when the Fitter is made, naming the option, never a flag
+    for bad, param in (({"lambda_c": 1.5}, "lambda_c"), ({"method": "nope"}, "method"),
+                       ({"camera": "linear"}, "camera"), ({"contour": "sliding"}, "contour"),
+                       ({"correlation": "partial"}, "correlation"), ({"sweeps": 0}, "sweeps")):
+        with pytest.raises(InputError) as exc:
+            Fitter(model, scheme, **bad)
+        assert exc.value.param == param and "--" not in str(exc.value)
+
+
+def test_fitters_share_one_fitter_per_scheme_and_options(model, face):
+    from candidefit.fit.fitter import Fitters
+
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    fitters = Fitters(model)
+    assert fitters.get(scheme, method="DLT") is fitters.get("ibug68", FitOptions(method="dlt"))
+    assert fitters.get(scheme, method="DLT") is not fitters.get(scheme, method="DLT-S")
+    _same_result(fitters.fit_landmarks(f, scheme, method="A6-WP"),
+                 fit_landmarks(f, scheme, model, method="A6-WP"))
+    import copy
+
+    with pytest.raises(InputError, match="model must be the model"):
+        fitters.fit_landmarks(f, scheme, model=copy.copy(model))
+
+
+def test_methods_choose_their_procedure_and_camera(model, face):
+    from candidefit.fit.options import CAMERA_KINDS, get_method
+
+    assert {m.procedure for m in METHODS.values()} == {"alternating", "joint", "linear"}
+    assert all(m.camera in CAMERA_KINDS for m in METHODS.values())
+    assert get_method("A").procedure == "linear" and get_method("A6-WP").procedure == "joint"
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    r = fit_landmarks(f, scheme, model, method="A6")
+    assert isinstance(r.camera, cams.WeakPerspectiveCamera) and r.method == "A6"
+    # the reported camera is the best weak-perspective camera of the fitted model points
+    best = cams.estimate_weak_perspective(r.model_points, r.landmarks, refine=True)
+    assert np.allclose(best.project(r.model_points), r.projected_landmarks, atol=1e-9)
+    with pytest.raises(InputError, match="camera does not apply") as exc:
+        fit_landmarks(f, scheme, model, method="A", camera="projective")
+    assert exc.value.param == "camera"
+
+
+@pytest.mark.parametrize("camera", [None, "pinhole", "weak"])
+def test_camera_in_blocks_false_converges_fold_free_close_to_the_default(model, face, camera):
+    """The paper's alternation (the camera only in its own step) reaches the same kind of fit
+    as the default (the camera refined inside every subset step); measured on this face:
+    1.028/1.016/1.043 px by default, 1.062/1.050/1.067 px without (within 4 %)."""
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    default = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera)
+    paper = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera, camera_in_blocks=False)
+    assert paper.converged and paper.e_flip == 0 and default.e_flip == 0
+    assert abs(paper.reprojection_rmse_px - default.reprojection_rmse_px) < 0.1 * default.reprojection_rmse_px
+    assert _vertex_rms(model, paper, v) < 2.0 * _vertex_rms(model, default, v) + 0.01
+    assert not np.array_equal(paper.animation, default.animation)  # the option reaches the solver
+
+
+def test_jaw_outline_is_model_data(model):
+    """The dynamic contour's candidate edges (model.outline.jaw_outline_edges): 118 edges of the
+    shipped mesh, all below the eyes; those within the mouth's x-range on the mesh boundary and
+    not on the lips' contact line; the setup uses exactly these."""
+    from candidefit.model import outline
+
+    E = outline.jaw_outline_edges(model)
+    assert E.shape == (118, 2) and np.all(E[:, 0] < E[:, 1])
+    v = model.vertices
+    assert np.all(v[E, 1] < outline.EYE_LINE_Y)
+    inner = np.abs(v[E, 0]).max(axis=1) <= outline.MOUTH_HALF_WIDTH
+    assert not np.any(np.all(np.abs(v[E, 1] - outline.MOUTH_LINE_Y) < 1e-6, axis=1) & inner)
+    T = np.sort(np.concatenate([model.triangles[:, [0, 1]], model.triangles[:, [1, 2]], model.triangles[:, [2, 0]]]),
+                axis=1)
+    u, counts = np.unique(T, axis=0, return_counts=True)
+    boundary = {tuple(e) for e in u[counts == 1].tolist()}
+    assert inner.any() and all(tuple(e) in boundary for e in E[inner].tolist())
+    setup = prepare(model, get_scheme("ibug68", model), FitOptions())
+    assert np.array_equal(setup.outline_edges, E)

@@ -56,13 +56,16 @@ def test_prior_jacobian_matches_finite_differences(prior):
 @pytest.mark.parametrize("name", sorted(PRIORS))
 def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
     """The solver's own linearisation (PriorTerm.linearise on the setup's edge derivatives,
-    as _Solver._normal_equations calls it) against central differences of its residuals."""
-    from candidefit.fit.options import FitOptions
-    from candidefit.fit.schemes import get_scheme
-    from candidefit.fit.setup import prepare
+    as _Solver._normal_equations calls it, of the term a Fitter builds) against central
+    differences of its residuals; and the solver's normal equations hold exactly that term."""
+    from candidefit import geometry as cams
+    from candidefit.fit.contour import _Corr
+    from candidefit.fit.fitter import Fitter
+    from candidefit.fit.solver import _Solver
 
-    setup = prepare(model, get_scheme("ibug68", model), FitOptions())
-    term = make_prior(name, model.vertices, model.triangles, angle_deg=30.0)
+    fitter = Fitter(model, "ibug68", prior=name, prior_angle=30.0)
+    setup, term = fitter.setup(), fitter.term
+    assert type(term) is PRIORS[name]
     rng = np.random.default_rng(2)
     # large enough that some triangles turn past 30 degrees (the hinge is active)
     p = rng.normal(0, 0.3, 79)
@@ -80,6 +83,18 @@ def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
         rm = term.residuals(*setup.prior.edges(p - e), tri)
         J_fd[:, k] = (rp - rm) / (2 * h)
     assert np.max(np.abs(J - J_fd)) < 1e-5 * max(1.0, np.max(np.abs(J)))
+    # the solver's prior block of JᵀJ and Jᵀr is λ·JᵀJ and λ·Jᵀr of this linearisation
+    vi = setup.vertex_indices
+    corr = _Corr(vi.copy(), vi.copy(), np.zeros(vi.size))
+    X = corr.points_and_basis(setup, p)[0]
+    f = X[:, :2] * 100.0 + 300.0
+    lam = 7.0
+    with_prior = _Solver(setup, f, lam, corr, cams.WeakPerspectiveCamera(np.zeros(3), 100.0, [300, 300]), p, term)
+    without = _Solver(setup, f, 0.0, corr, with_prior.camera, p, term)
+    H1, g1, _ = with_prior._normal_equations(with_camera=False)
+    H0, g0, _ = without._normal_equations(with_camera=False)
+    assert np.allclose(H1 - H0, lam * (J.T @ J), rtol=1e-10, atol=1e-10)
+    assert np.allclose(g1 - g0, lam * (J.T @ r), rtol=1e-10, atol=1e-10)
 
 
 def test_normals_term_is_eq9(model, prior):

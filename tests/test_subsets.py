@@ -121,3 +121,27 @@ def test_full_column_correlation_option(model):
     assert not full.restricted
     C = correlation_matrix(model.A[:, list(full.estimable)])
     assert np.allclose(full.correlation, C)
+
+
+@pytest.mark.parametrize("value", [0.0, -0.1, 1.0000001, float("nan"), float("inf"), True, "0.3"])
+def test_lambda_c_has_one_validation_and_one_range(value):
+    """λ_c is checked by one function (check_lambda_c), range (0, 1]: the subsets and the fit
+    options refuse the same values with the same message."""
+    from candidefit.fit.options import FitOptions
+    from candidefit.fit.subsets import check_lambda_c
+
+    with pytest.raises(InputError) as direct:
+        check_lambda_c(value)
+    with pytest.raises(InputError) as opts:
+        FitOptions(lambda_c=value).validated()
+    assert direct.value.param == opts.value.param == "lambda_c"
+    assert str(direct.value) == str(opts.value)
+    if not isinstance(value, (bool, str)):
+        with pytest.raises(InputError, match="lambda_c must be in"):
+            correlation_subsets(np.eye(2), value)
+
+
+def test_lambda_c_bounds_are_accepted():
+    from candidefit.fit.subsets import check_lambda_c
+
+    assert check_lambda_c(1) == 1.0 and check_lambda_c(1e-9) == 1e-9

@@ -72,7 +72,7 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
             fitter.fit(faces[0], image_size=(640, 480))  # warm-up
             times, mses, flips = [], [], []
             for f in faces:
-                ms, r = _best_ms(lambda: fitter.fit(f, image_size=(640, 480)), repeat)
+                ms, r = _best_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=(640, 480)), repeat)
                 times.append(ms)
                 mses.append(r.mse_px2)
                 flips.append(r.e_flip)
@@ -128,9 +128,9 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
         for f in faces:
             lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
             w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
-            t_eos.append(_best_ms(lambda: eos.fitting.fit_shape_and_pose(
+            t_eos.append(_best_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
                 morph, lms, mapper, w, h, edges, contour, model_contour), repeat)[0])
             fitter.fit(f)
-            t_ours.append(_best_ms(lambda: fitter.fit(f), repeat)[0])
+            t_ours.append(_best_ms(lambda f=f: fitter.fit(f), repeat)[0])
     return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}
