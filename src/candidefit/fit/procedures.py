@@ -23,12 +23,13 @@ from typing import Any
 import numpy as np
 
 from candidefit import geometry as cams
+from candidefit.errors import InputError
 from candidefit.fit import checks
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup
-from candidefit.fit.solver import _Solver
+from candidefit.fit.solver import _Solver, damped_gauss_newton, stepped_camera
 
 __all__ = [
     "FitState",
@@ -295,8 +296,65 @@ def linear(pb: Problem) -> FitState:
         history.append(float(np.sum(((pred - Vc) / scale * g + fc - f) ** 2)))
     corr = _Corr(vi.copy(), vi.copy(), np.zeros(vi.size))
     X = corr.points_and_basis(setup, p)[0]
-    camera = cams.estimate_weak_perspective(X, f, refine=True)
+    # the linear model's own camera (rotation exp(ω), scale, translation) starts the refinement
+    omega = gl[:3]
+    s_img = (1.0 + 0.5 * (gl[3] + gl[4])) / scale
+    R = cams.R_FRONTAL @ cams.rotation_matrix(omega)
+    t2 = fc - s_img * (R @ np.r_[Vc - gl[5:7], 0.0])[:2]
+    start = cams.WeakPerspectiveCamera(cams.axis_angle_from_matrix(R), s_img, t2)
+    camera = best_weak_perspective(X, f, start)
     return FitState(camera, p, X, corr, history, len(history), True, 0.0)
+
+
+#: Damped Gauss–Newton iterations of :func:`best_weak_perspective` at most, and the relative
+#: decrease of the landmark error below which it stops.
+WEAK_REFINE_ITERATIONS = 50
+WEAK_REFINE_TOL = 1e-9
+
+
+def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
+    """The weak-perspective camera minimising ``Σ‖P_wp(X_i) − f_i‖²`` (the landmark term of
+    Eq. 10 for fixed model points): ``start`` or the closed-form estimate (H&Z Algorithm 7.2),
+    refined by damped Gauss–Newton steps (:func:`candidefit.fit.solver.damped_gauss_newton`) until the
+    error decreases by less than ``WEAK_REFINE_TOL`` (relative).
+
+    Parameters
+    ----------
+    X : ndarray (n, 3)
+        Model points.
+    f : ndarray (n, 2)
+        Their image points, pixels.
+    start : WeakPerspectiveCamera, optional
+        The camera to refine (default: :func:`candidefit.geometry.estimate_weak_perspective`).
+
+    Returns
+    -------
+    WeakPerspectiveCamera
+    """
+    cam = start if start is not None else cams.estimate_weak_perspective(X, f)
+    mu = 1e-3
+    cols = [np.arange(cam.n_params)]
+    for _ in range(WEAK_REFINE_ITERATIONS):
+        r = (cam.project(X) - f).ravel()
+        J = cam.jacobian_params(X).reshape(r.size, -1)
+        cost = float(r @ r)
+
+        def trial(delta, cam=cam, cost=cost):
+            try:
+                new = stepped_camera(cam, delta)
+            except InputError:
+                return None
+            d = new.project(X) - f
+            c = float(np.einsum("ij,ij->", d, d))
+            return (new, c) if c < cost else None
+
+        state, mu = damped_gauss_newton(J.T @ J, J.T @ r, cols, mu, trial)
+        if state is None:
+            break
+        cam, c_new = state
+        if cost - c_new <= WEAK_REFINE_TOL * cost:
+            break
+    return cam
 
 
 #: The procedure of each ``Method.procedure``.
