@@ -237,8 +237,9 @@ def test_bad_input(model, face):
         fit_landmarks(f, scheme, model, lambda_c=0.0)
     with pytest.raises(InputError, match="lambda_t"):
         fit_landmarks(f, scheme, model, lambda_t=-1.0)
-    with pytest.raises(InputError, match="image_size or principal_point"):
+    with pytest.raises(InputError, match="the pinhole camera needs image_size") as exc:
         fit_landmarks(f, scheme, model, camera="pinhole")
+    assert exc.value.param == "image_size"
 
 
 def test_too_few_and_degenerate_points(model, face):
@@ -415,6 +416,7 @@ def test_methods_choose_their_procedure_and_camera(model, face):
     from candidefit.fit.options import CAMERA_KINDS, get_method
 
     assert {m.procedure for m in METHODS.values()} == {"alternating", "joint", "linear"}
+    assert set(CAMERA_KINDS) == set(cams.CAMERAS)  # the Literal names exactly geometry's cameras
     assert all(m.camera in CAMERA_KINDS for m in METHODS.values())
     assert get_method("A").procedure == "linear" and get_method("A6-WP").procedure == "joint"
     s, a, v, cam = face

@@ -22,6 +22,7 @@ from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
+from candidefit.geometry.cameras import camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 
@@ -162,10 +163,6 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
 
 
 
-#: Feature points each camera kind needs at least (the DLT: 6; the others: 4).
-MIN_POINTS = {"projective": 6, "pinhole": 4, "weak": 4}
-
-
 class Fitter:
     """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10).
 
@@ -304,7 +301,7 @@ class Fitter:
             bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
             raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
                              param="landmarks")
-        n_needed = MIN_POINTS[kind]
+        n_needed = camera_class(kind).min_points
         if f.shape[0] < n_needed:
             raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
                              f"at least {n_needed}", param="landmarks")
@@ -312,8 +309,6 @@ class Fitter:
         if kind == "projective" and not setup.spans_3d:
             raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
                              "plane; the projective camera (DLT) cannot be estimated", param="scheme")
-        if kind == "pinhole" and options.principal_point is None and image_size is None:
-            raise InputError("the pinhole camera needs image_size or principal_point", param="image_size")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
         K = setup.basis.shape[2]
         p0 = np.zeros(K)
@@ -324,7 +319,7 @@ class Fitter:
             keep = np.zeros(K, dtype=bool)
             keep[setup.free] = True
             p0[~keep] = 0.0
-            if getattr(initial.camera, "kind", _camera_kind(initial.camera)) == kind:
+            if getattr(initial.camera, "kind", None) == kind:
                 camera0 = initial.camera
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
@@ -381,14 +376,6 @@ class Fitters:
             raise InputError("model must be the model these Fitters were made for", param="model")
         return self.get(scheme, options, **kwargs).fit(landmarks, image_size=image_size, initial=initial,
                                                        fixed_shape=fixed_shape)
-
-
-def _camera_kind(camera) -> str | None:
-    """The kind of a camera (until geometry's cameras carry ``kind``)."""
-    from candidefit import geometry as cams
-
-    kinds = {cams.ProjectiveCamera: "projective", cams.WeakPerspectiveCamera: "weak", cams.PinholeCamera: "pinhole"}
-    return kinds.get(type(camera))
 
 
 def _build_result(fitter: Fitter, pb: Problem, state: FitState, numeric: list, t_start: float) -> FitResult:

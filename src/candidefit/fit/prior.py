@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from candidefit.geometry.rotations import _skew as skew
+from candidefit.geometry.rotations import skew
 
 __all__ = [
     "triangle_normals",

@@ -29,7 +29,7 @@ from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup
-from candidefit.fit.solver import _Solver, damped_gauss_newton, stepped_camera
+from candidefit.fit.solver import _Solver, damped_gauss_newton
 
 __all__ = [
     "FitState",
@@ -117,20 +117,14 @@ class FitState:
 
 
 def initial_camera(kind: CameraKind, X: np.ndarray, f: np.ndarray, options: FitOptions, image_size):
-    """The start camera of kind ``kind`` for model points X (n, 3) and image points f (n, 2):
-    the normalised DLT, the closed-form weak perspective, or the pinhole pose (and focal
-    length, kept within :func:`candidefit.fit.checks.focal_bounds`)."""
-    if kind == "projective":
-        # shapes, finiteness and degeneracy were checked by the Fitter
-        return cams.ProjectiveCamera(cams.estimate_projective_dlt(X, f, validate=False))
-    if kind == "weak":
-        return cams.estimate_weak_perspective(X, f)
-    pp = options.principal_point
-    if pp is None and image_size is not None:
-        pp = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
-    bounds = None if options.focal_length is not None else checks.focal_bounds(image_size, f)
-    return cams.estimate_pinhole(X, f, focal_length=options.focal_length, principal_point=pp,
-                                 focal_range=bounds)
+    """The start camera of kind ``kind`` for model points X (n, 3) and image points f (n, 2)
+    (:meth:`Camera.estimate <candidefit.geometry.cameras.Camera.estimate>`: the normalised DLT,
+    the closed-form weak perspective, or the pinhole pose and an estimated focal length kept
+    within :func:`candidefit.fit.checks.focal_bounds`)."""
+    # shapes, finiteness and degeneracy were checked by the Fitter
+    return cams.camera_class(kind).estimate(X, f, image_size=image_size, focal_length=options.focal_length,
+                                            principal_point=options.principal_point,
+                                            focal_range=checks.focal_bounds(image_size, f), validate=False)
 
 
 def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
@@ -146,11 +140,7 @@ def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    focal_range = None
-    if pb.kind == "pinhole" and pb.options.focal_length is None:
-        focal_range = checks.focal_bounds(pb.image_size, f)
-    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps,
-                     focal_range=focal_range)
+    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps)
     return solver, corr, dynamic
 
 
@@ -341,7 +331,7 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
 
         def trial(delta, cam=cam, cost=cost):
             try:
-                new = stepped_camera(cam, delta)
+                new = cam.stepped(delta)
             except InputError:
                 return None
             d = new.project(X) - f

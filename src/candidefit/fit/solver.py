@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from candidefit import geometry as cams
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr
 from candidefit.fit.prior import PriorTerm
@@ -24,28 +23,6 @@ _MU0 = 1e-2
 _MU_MIN = 1e-9
 #: Damped solves tried per linearisation before giving up.
 _MAX_TRIES = 8
-
-
-# ------------------------------------------------------------------------------------------
-# The camera operations of the solver (the seam to geometry's Camera.stepped / reestimated)
-# ------------------------------------------------------------------------------------------
-
-def stepped_camera(camera, delta: np.ndarray, focal_range=None):
-    """The camera with parameters ``params + delta`` (the solver's update), an estimated pinhole
-    focal length kept in ``focal_range`` (:func:`candidefit.fit.checks.focal_bounds`: a face
-    that looks orthographic would let it run away towards infinity).
-
-    Raises
-    ------
-    InputError
-        The new parameters are not a valid camera.
-    """
-    if isinstance(camera, cams.ProjectiveCamera):  # the matrix itself: no validation needed
-        return cams.ProjectiveCamera._trusted(camera.P.ravel() + delta)
-    params = camera.params + delta
-    if focal_range is not None and params.size == 7:
-        params[6] = min(max(params[6], focal_range[0]), focal_range[1])
-    return camera.with_params(params)
 
 
 # ------------------------------------------------------------------------------------------
@@ -127,7 +104,7 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, sweeps: int = 1, focal_range=None):
+                 prior: PriorTerm | None = None, *, sweeps: int = 1):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = f
@@ -138,7 +115,6 @@ class _Solver:
         self.mu = _MU0
         self.sweeps = int(sweeps)
         self.last_cost = float("nan")
-        self.focal_range = focal_range
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -228,7 +204,7 @@ class _Solver:
         def trial(delta: np.ndarray):
             dp = delta[nc:]
             try:
-                cam_new = stepped_camera(cam, delta[:nc], self.focal_range) if nc else cam
+                cam_new = cam.stepped(delta[:nc]) if nc else cam
             except InputError:
                 return None
             X_new = self.X + self.B_free @ dp
@@ -259,31 +235,9 @@ class _Solver:
     # the camera step -----------------------------------------------------------------------
     def camera_step(self) -> None:
         """Re-estimate the camera from the current ``v̂_I`` (the camera step of the paper's
-        alternation): the normalised DLT for the projective camera (kept only if it lowers the
-        landmark error), up to 5 damped Gauss–Newton steps in the camera parameters otherwise."""
-        cam = self.camera
-        if isinstance(cam, cams.ProjectiveCamera):
-            try:
-                new = cams.ProjectiveCamera._trusted(cams.estimate_projective_dlt(self.X, self.f, validate=False))
-            except InputError:
-                return
-            if self.landmark_cost(new) <= self.landmark_cost():
-                self.camera = new
-            return
-        # (geometry's Camera.reestimated takes this over)
-        mu = 1e-3
-        for _ in range(5):
-            x, _Jx, Jc = cam.linearize(self.X)
-            r = (x - self.f).ravel()
-            J = Jc.reshape(r.size, -1)
-            H, g = J.T @ J, J.T @ r
-            step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
-            try:
-                new = stepped_camera(cam, step, self.focal_range)
-            except InputError:
-                break
-            if self.landmark_cost(new) < float(r @ r):
-                cam, mu = new, mu * 0.1
-            else:
-                mu *= 10.0
-        self.camera = cam
+        alternation, :meth:`Camera.reestimated <candidefit.geometry.cameras.Camera.reestimated>`:
+        the normalised DLT for the projective camera, damped Gauss–Newton steps in the camera
+        parameters otherwise), kept only if it does not raise the landmark error."""
+        new = self.camera.reestimated(self.X, self.f)
+        if new is not self.camera and self.landmark_cost(new) <= self.landmark_cost():
+            self.camera = new
