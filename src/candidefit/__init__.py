@@ -34,6 +34,7 @@ _EXPORTS = {
     "METHODS": "candidefit.fit.options",
     "Method": "candidefit.fit.options",
     "fit_landmarks": "candidefit.fit.fitting",
+    "Fitter": "candidefit.fit.fitter",
     "FitResult": "candidefit.fit.result",
     "FitWarning": "candidefit.fit.checks",
     "read_landmarks": "candidefit.io.landmarks",
@@ -42,12 +43,13 @@ _EXPORTS = {
 __all__ = [
     "CandidefitError", "FitError", "InputError", "__version__",
     "CandideModel", "deform", "read_wfm", "write_wfm", "find_model", "load_model",
-    "LandmarkScheme", "get_scheme", "FitOptions", "METHODS", "Method", "fit_landmarks", "FitResult",
+    "LandmarkScheme", "get_scheme", "FitOptions", "METHODS", "Method", "fit_landmarks", "Fitter", "FitResult",
     "FitWarning", "read_landmarks",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover
     from candidefit.fit.checks import FitWarning
+    from candidefit.fit.fitter import Fitter
     from candidefit.fit.fitting import fit_landmarks
     from candidefit.fit.options import METHODS, FitOptions, Method
     from candidefit.fit.result import FitResult

@@ -233,22 +233,15 @@ def alternating(pb: Problem) -> FitState:
         if folded or solver.lam <= floor * (1.0 + 1e-12):
             break
         fold_free = (best, solver.lam)
-        _restore(solver, corr, best)
-        solver.lam = max(solver.lam / LAMBDA_RELAX_FACTOR, floor)
+        _, camera, p, saved = best
+        solver.restore(camera, p, saved)
+        solver.relax_prior(max(solver.lam / LAMBDA_RELAX_FACTOR, floor))
         lam_used = solver.lam
         history.append(solver.cost())
         best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
         patience, folds_at_tol, converged = UNFOLD_PATIENCE, None, False
     _, camera, p, corr = best
     return _state(solver, corr, camera, p, history, it, converged, lam_used)
-
-
-def _restore(solver: _Solver, corr: _Corr, state) -> None:
-    """Put the solver back at a saved ``(cost, camera, p, correspondences)`` state."""
-    _, camera, p, saved = state
-    corr.i0[:], corr.i1[:], corr.t[:] = saved.i0, saved.i1, saved.t
-    solver.camera, solver.p = camera, p.copy()
-    solver.refresh()
 
 
 def linear(pb: Problem) -> FitState:

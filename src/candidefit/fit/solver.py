@@ -127,6 +127,17 @@ class _Solver:
         self.has_fixed = bool(np.any(self.p_fixed))
         self.e1, self.e2 = self.setup.prior.edges(self.p)
 
+    def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
+        """Put the solver back at a saved state: camera, parameters and correspondences (copied
+        into the solver's own)."""
+        self.corr.i0[:], self.corr.i1[:], self.corr.t[:] = corr.i0, corr.i1, corr.t
+        self.camera, self.p = camera, np.array(p, dtype=float)
+        self.refresh()
+
+    def relax_prior(self, lambda_t: float) -> None:
+        """Go on with the prior weight ``lambda_t`` (the λ_t continuation)."""
+        self.lam = float(lambda_t)
+
     def refresh_rows(self, rows: np.ndarray) -> None:
         """Recompute the model points and basis of the correspondences ``rows`` (after the
         dynamic contour moved them); the parameters and edges are unchanged."""
