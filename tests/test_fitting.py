@@ -387,12 +387,14 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
     # the same fit as the wrapper
     _same_result(results[0], fit_landmarks(f, scheme, model, method="DLT-S", lambda_t=5.0))
     # bad options are refused when the Fitter is made, naming the option, never a flag
-    for bad, param in (({"lambda_c": 1.5}, "lambda_c"), ({"method": "nope"}, "method"),
+    for bad, param in (({"lambda_c": 1.5}, "lambda_c"), ({"method": 3}, "method"),
                        ({"camera": "linear"}, "camera"), ({"contour": "sliding"}, "contour"),
                        ({"correlation": "partial"}, "correlation"), ({"sweeps": 0}, "sweeps")):
         with pytest.raises(InputError) as exc:
             Fitter(model, scheme, **bad)
         assert exc.value.param == param and "--" not in str(exc.value)
+    with pytest.raises(InputError, match="unknown method 'nope'"):
+        Fitter(model, scheme, method="nope")
 
 
 def test_fitters_share_one_fitter_per_scheme_and_options(model, face):

@@ -114,7 +114,7 @@ def get_method(name: str | Method) -> Method:
     for n, m in METHODS.items():
         if n.lower() == key.lower():
             return m
-    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}", param="method")
+    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
 
 
 @dataclass(frozen=True)
