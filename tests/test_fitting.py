@@ -136,8 +136,8 @@ def test_every_method_runs_to_a_sane_result(model, face, method):
     if method not in ("A", "A6"):
         assert r.reprojection_rmse_px < 0.5 * rmse0
     # the reported projections are the reported camera's, for every method
-    assert np.allclose(r.camera.project(r.model_points), r.projected_landmarks, rtol=0, atol=1e-9)
-    d_px = r.projected_landmarks - r.landmarks
+    assert np.allclose(r.camera.project(r.mesh.model_points), r.mesh.projected_landmarks, rtol=0, atol=1e-9)
+    d_px = r.mesh.projected_landmarks - r.mesh.landmarks
     assert r.mse_px2 == pytest.approx(float(np.mean(np.sum(d_px * d_px, axis=1))), rel=1e-12)
     d = r.to_dict()
     json.dumps(d, allow_nan=False)
@@ -331,7 +331,7 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
     r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE)
-    assert r.method == "DLT-S-lambda" and r.iterations == 4 and r.e_flip == 0
+    assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.e_flip == 0
     assert np.allclose(r.shape, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
     assert np.allclose(r.animation, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
     assert r.mse_px2 == pytest.approx(1.0575, abs=1e-4)
@@ -340,8 +340,9 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
 def _same_result(r1, r2):
     assert np.array_equal(r1.shape, r2.shape) and np.array_equal(r1.animation, r2.animation)
     assert np.array_equal(r1.camera.matrix, r2.camera.matrix)
-    assert np.array_equal(r1.projected_landmarks, r2.projected_landmarks)
-    assert r1.cost_history == r2.cost_history and r1.iterations == r2.iterations
+    assert np.array_equal(r1.mesh.projected_landmarks, r2.mesh.projected_landmarks)
+    g1, g2 = r1.diagnostics, r2.diagnostics
+    assert g1.cost_history == g2.cost_history and g1.iterations == g2.iterations
 
 
 def test_fit_many_in_workers_equals_one_by_one(model):
@@ -427,8 +428,8 @@ def test_methods_choose_their_procedure_and_camera(model, face):
     r = fit_landmarks(f, scheme, model, method="A6")
     assert isinstance(r.camera, cams.WeakPerspectiveCamera) and r.method == "A6"
     # the reported camera is the best weak-perspective camera of the fitted model points
-    best = cams.estimate_weak_perspective(r.model_points, r.landmarks, refine=True)
-    assert np.allclose(best.project(r.model_points), r.projected_landmarks, atol=1e-9)
+    best = cams.estimate_weak_perspective(r.mesh.model_points, r.mesh.landmarks, refine=True)
+    assert np.allclose(best.project(r.mesh.model_points), r.mesh.projected_landmarks, atol=1e-9)
     with pytest.raises(InputError, match="camera does not apply") as exc:
         fit_landmarks(f, scheme, model, method="A", camera="projective")
     assert exc.value.param == "camera"
