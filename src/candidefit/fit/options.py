@@ -14,6 +14,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.fit.prior import PRIORS
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
+from candidefit.geometry.cameras import camera_class
 
 __all__ = [
     "Method",
@@ -33,7 +34,8 @@ __all__ = [
 #: The six action unit vectors of the usual practice (Ahlberg & Forchheimer 2003).
 A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
 MethodName = Literal["A", "A6", "A-WP", "A6-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda"]
-#: Camera models of a fit (:mod:`candidefit.geometry.cameras`).
+#: Camera models of a fit: the kinds of :data:`candidefit.geometry.cameras.CAMERAS` (which the
+#: option is validated against, so that a camera registered there needs no change here).
 CameraKind = Literal["projective", "pinhole", "weak"]
 #: Treatments of the sliding jaw-line (contour) landmarks.
 ContourMode = Literal["fixed", "exclude", "dynamic"]
@@ -207,8 +209,8 @@ class FitOptions:
         """The options with the method's canonical name; :class:`InputError` naming the first
         bad option (``param`` = its name)."""
         m = get_method(self.method)
-        if self.camera is not None and self.camera not in CAMERA_KINDS:
-            raise InputError(f"camera must be one of {', '.join(CAMERA_KINDS)}, got {self.camera!r}", param="camera")
+        if self.camera is not None:
+            camera_class(self.camera)  # geometry's registry; InputError naming the camera option
         if m.procedure == "linear" and self.camera not in (None, m.camera):
             raise InputError(f"method {m.name} has its own (linear orthographic) camera; "
                              "camera does not apply", param="camera")
