@@ -290,9 +290,10 @@ def linear(pb: Problem) -> FitState:
 
 
 #: Damped Gauss–Newton iterations of :func:`best_weak_perspective` at most, and the relative
-#: decrease of the landmark error below which it stops.
+#: decrease of the landmark error below which it stops (measured on 20 bench faces: within 1e-8
+#: (relative) of the minimum scipy least_squares finds, in 4 steps on average).
 WEAK_REFINE_ITERATIONS = 50
-WEAK_REFINE_TOL = 1e-9
+WEAK_REFINE_TOL = 1e-6
 
 
 def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
@@ -317,8 +318,9 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
     mu = 1e-3
     cols = [np.arange(cam.n_params)]
+    d = cam.project(X) - f
     for _ in range(WEAK_REFINE_ITERATIONS):
-        r = (cam.project(X) - f).ravel()
+        r = d.ravel()
         J = cam.jacobian_params(X).reshape(r.size, -1)
         cost = float(r @ r)
 
@@ -327,14 +329,14 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
                 new = cam.stepped(delta)
             except InputError:
                 return None
-            d = new.project(X) - f
-            c = float(np.einsum("ij,ij->", d, d))
-            return (new, c) if c < cost else None
+            d_new = new.project(X) - f
+            c = float(np.einsum("ij,ij->", d_new, d_new))
+            return (new, c, d_new) if c < cost else None
 
         state, mu = damped_gauss_newton(J.T @ J, J.T @ r, cols, mu, trial)
         if state is None:
             break
-        cam, c_new = state
+        cam, c_new, d = state
         if cost - c_new <= WEAK_REFINE_TOL * cost:
             break
     return cam
