@@ -175,11 +175,9 @@ def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior
 
 
 def _options(kw: dict):
-    from dataclasses import replace
+    from candidefit.fit.options import merge_options
 
-    from candidefit.fit.options import FitOptions
-
-    return replace(FitOptions(), **kw).validated()
+    return merge_options(None, kw)
 
 
 def _exit_status(n_ok: int, n_failed: int) -> int:
