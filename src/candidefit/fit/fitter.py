@@ -301,14 +301,15 @@ class Fitter:
             bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
             raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
                              param="landmarks")
-        n_needed = camera_class(kind).min_points
+        camera = camera_class(kind)
+        n_needed = camera.min_points
         if f.shape[0] < n_needed:
             raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
                              f"at least {n_needed}", param="landmarks")
         _check_spread(f, setup.point_indices)
-        if kind == "projective" and not setup.spans_3d:
+        if camera.needs_3d_points and not setup.spans_3d:
             raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
-                             "plane; the projective camera (DLT) cannot be estimated", param="scheme")
+                             f"plane; the {kind} camera cannot be estimated from them", param="scheme")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
         K = setup.basis.shape[2]
         p0 = np.zeros(K)

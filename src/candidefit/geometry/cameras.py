@@ -201,6 +201,8 @@ class Camera(Protocol):
     kind: ClassVar[str]
     model_name: ClassVar[str]
     min_points: ClassVar[int]
+    #: Whether ``estimate`` needs model points that span 3D (not all on one plane): the DLT does.
+    needs_3d_points: ClassVar[bool]
 
     @property
     def matrix(self) -> np.ndarray: ...  # (3, 4)
@@ -345,6 +347,7 @@ class WeakPerspectiveCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     kind: ClassVar[str] = "weak"
     model_name: ClassVar[str] = "weak_perspective"
     min_points: ClassVar[int] = 4
+    needs_3d_points: ClassVar[bool] = False
 
     rvec: np.ndarray
     scale: float
@@ -568,6 +571,7 @@ class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     kind: ClassVar[str] = "pinhole"
     model_name: ClassVar[str] = "pinhole"
     min_points: ClassVar[int] = 4  # 6 when the focal length is estimated
+    needs_3d_points: ClassVar[bool] = False
 
     rvec: np.ndarray
     t: np.ndarray
@@ -868,6 +872,7 @@ class ProjectiveCamera(_CameraBase):
     kind: ClassVar[str] = "projective"
     model_name: ClassVar[str] = "projective"
     min_points: ClassVar[int] = 6
+    needs_3d_points: ClassVar[bool] = True
 
     P: np.ndarray
 
