@@ -1,0 +1,239 @@
+"""Check the layer order of the package's imports: ``python -m candidefit.devtools.layers [PACKAGE_DIR]``.
+
+The subpackages are layers; each may import only the layers before it, or modules of its own
+layer (sideways)::
+
+    errors, _version, util  <  model  <  geometry  <  fit  <  io  <  photo  <  evaluation  <  cli
+
+The top-level ``candidefit/__init__.py`` may import anything but ``cli``; nothing imports
+``cli`` (only ``cli`` itself and the ``python -m candidefit`` entry point, ``candidefit/__main__.py``)
+and nothing imports ``devtools`` (which imports nothing of the package). Every import is read
+with :mod:`ast`: module-level, function-local and ``TYPE_CHECKING`` ones alike, relative ones
+resolved, and ``importlib.import_module("candidefit....")`` calls with a literal name.
+
+Exit status 0 when every import goes downward or sideways (the layer order is printed), 1 with
+one ``file:line: A imports B`` line per violation.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["LAYERS", "Violation", "layer_of", "imports_of", "check", "main"]
+
+PACKAGE = "candidefit"
+
+#: The layers, lowest first; a module may import modules of its own layer or of earlier ones.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("errors", "_version", "util"),
+    ("model",),
+    ("geometry",),
+    ("fit",),
+    ("io",),
+    ("photo",),
+    ("evaluation",),
+    ("cli",),
+)
+
+_RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
+_TOP = len(LAYERS)  # the top-level package: above everything but cli (which it must not import)
+_CLI = _RANK["cli"]
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One import against the layer order."""
+
+    file: str
+    line: int
+    importer: str
+    imported: str
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}: {self.importer} imports {self.imported}"
+
+
+def layer_of(module: str) -> str | None:
+    """The first component below ``candidefit`` of a dotted module name (``None`` for the
+    top-level package itself, or a module outside the package).
+
+    Parameters
+    ----------
+    module : str
+        A dotted name such as ``candidefit.fit.solver``.
+
+    Returns
+    -------
+    str or None
+        ``"fit"`` for ``candidefit.fit.solver``; ``None`` for ``candidefit`` or ``numpy``.
+    """
+    parts = module.split(".")
+    if parts[0] != PACKAGE or len(parts) < 2:
+        return None
+    return parts[1]
+
+
+def module_name(path: Path, package_dir: Path) -> str:
+    """The dotted module name of ``path``, a ``.py`` file under ``package_dir``.
+
+    Parameters
+    ----------
+    path : Path
+        The source file.
+    package_dir : Path
+        The ``candidefit`` directory.
+
+    Returns
+    -------
+    str
+        ``candidefit.fit`` for ``fit/__init__.py``, ``candidefit.fit.solver`` for ``fit/solver.py``.
+    """
+    rel = path.relative_to(package_dir).with_suffix("")
+    parts = [PACKAGE, *rel.parts]
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _resolve(node: ast.ImportFrom, importer: str, is_package: bool) -> str:
+    """The absolute module a ``from ... import`` names (relative levels resolved)."""
+    if not node.level:
+        return node.module or ""
+    base = importer.split(".")
+    if not is_package:
+        base = base[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports_of(source: str, importer: str, is_package: bool = False,
+               known_modules: frozenset[str] = frozenset()) -> Iterator[tuple[int, str]]:
+    """Every package module ``source`` imports, as ``(line, dotted name)`` pairs.
+
+    Parameters
+    ----------
+    source : str
+        Python source.
+    importer : str
+        Its dotted module name (for relative imports).
+    is_package : bool
+        Whether it is a package's ``__init__.py``.
+    known_modules : frozenset of str
+        The package's modules: ``from candidefit import geometry`` yields ``candidefit.geometry``
+        (a module), ``from candidefit import InputError`` yields ``candidefit`` (a name of the
+        top-level package).
+
+    Yields
+    ------
+    tuple of (int, str)
+        Line number and the imported module, only modules of ``candidefit``.
+    """
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield node.lineno, alias.name
+        elif isinstance(node, ast.ImportFrom):
+            target = _resolve(node, importer, is_package)
+            for alias in node.names:
+                sub = f"{target}.{alias.name}"
+                yield node.lineno, sub if sub in known_modules else target
+        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)
+              and ((isinstance(node.func, ast.Attribute) and node.func.attr == "import_module")
+                   or (isinstance(node.func, ast.Name) and node.func.id == "import_module"))):
+            yield node.lineno, node.args[0].value
+
+
+def _rank(module: str, file: Path, package_dir: Path) -> int:
+    """Rank of an importing module: its layer's; the top-level package sits above ``evaluation``
+    and below ``cli``; ``candidefit/__main__.py`` (``python -m candidefit``) belongs to ``cli``."""
+    layer = layer_of(module)
+    if layer is None:
+        return _TOP
+    if layer == "__main__" and file.parent == package_dir:
+        return _CLI
+    return _RANK.get(layer, _TOP)
+
+
+def _allowed(importer: str, imported: str, importer_rank: int) -> bool:
+    """Whether ``importer`` (of rank ``importer_rank``) may import ``imported``."""
+    src, dst = layer_of(importer), layer_of(imported)
+    if dst == "devtools":
+        return src == "devtools"
+    if src == "devtools":
+        return False
+    if dst is None:  # the top-level package: only the layer above it (cli) may use it
+        return importer_rank > _TOP or importer_rank == _CLI or src is None
+    if dst == "cli":
+        return importer_rank == _CLI
+    dst_rank = _RANK.get(dst, _TOP)
+    return dst_rank <= importer_rank
+
+
+def check(package_dir: str | Path) -> list[Violation]:
+    """Every import under ``package_dir`` against the layer order (:data:`LAYERS`).
+
+    Parameters
+    ----------
+    package_dir : str or Path
+        The ``candidefit`` package directory (the one holding ``__init__.py``).
+
+    Returns
+    -------
+    list of Violation
+        In file and line order; empty when every import goes downward or sideways.
+    """
+    package_dir = Path(package_dir)
+    files = sorted(package_dir.rglob("*.py"))
+    names = {f: module_name(f, package_dir) for f in files}
+    known = frozenset(names.values())
+    out = []
+    for file, importer in names.items():
+        rank = _rank(importer, file, package_dir)
+        source = file.read_text(encoding="utf-8")
+        for line, imported in imports_of(source, importer, file.name == "__init__.py", known):
+            if imported.split(".")[0] != PACKAGE:
+                continue
+            if not _allowed(importer, imported, rank):
+                out.append(Violation(str(file), line, importer, imported))
+    return sorted(out, key=lambda v: (v.file, v.line, v.imported))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the layer order and return 0, or print each violation and return 1.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``[PACKAGE_DIR]``; default this installed package's directory.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) > 1 or (argv and argv[0].startswith("-")):
+        print("usage: python -m candidefit.devtools.layers [PACKAGE_DIR]", file=sys.stderr)
+        return 2
+    package_dir = Path(argv[0]) if argv else Path(__file__).resolve().parent.parent
+    if not (package_dir / "__init__.py").is_file():
+        print(f"layers: {package_dir} is not a package directory", file=sys.stderr)
+        return 2
+    violations = check(package_dir)
+    for v in violations:
+        print(v)
+    if violations:
+        print(f"layers: {len(violations)} import(s) against the layer order", file=sys.stderr)
+        return 1
+    print("layers: " + " < ".join("/".join(names) for names in LAYERS)
+          + f" (top-level {PACKAGE} may import all but cli; nothing imports cli): all imports follow")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
