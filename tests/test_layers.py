@@ -78,3 +78,22 @@ def test_relative_and_from_package_imports_are_resolved():
     got = list(layers.imports_of(src, "candidefit.model.candide", False, known))
     assert got == [(1, "candidefit.model.wfm"), (2, "candidefit.geometry"), (3, "candidefit.fit.schemes"),
                    (4, "candidefit")]
+
+
+def test_library_errors_do_not_quote_command_line_flags():
+    """Library code outside cli/ names parameters (``max_pixels``), never flags (``--max-pixels``)
+    in what it raises; the command line maps :attr:`InputError.param` to its flag."""
+    import ast
+    import re
+
+    flag = re.compile(r"(?<![\w-])--[a-z]")
+    found = []
+    for file in sorted(PACKAGE_DIR.rglob("*.py")):
+        if file.relative_to(PACKAGE_DIR).parts[0] in ("cli", "devtools"):
+            continue
+        for node in ast.walk(ast.parse(file.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Raise) and node.exc is not None:
+                for sub in ast.walk(node.exc):
+                    if isinstance(sub, ast.Constant) and isinstance(sub.value, str) and flag.search(sub.value):
+                        found.append(f"{file.relative_to(PACKAGE_DIR)}:{sub.lineno}: {sub.value!r}")
+    assert found == []

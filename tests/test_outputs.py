@@ -289,7 +289,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
     pytest.importorskip("PIL")  # the header reader (in the image and detect extras)
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(_png_header_only(10000, 10000))  # 100 MP claimed, 200 bytes of data
-    with pytest.raises(InputError, match=r"10000 x 10000 = 100.0 MP, above --max-pixels 40000000"):
+    with pytest.raises(InputError, match=r"10000 x 10000 = 100.0 MP, above max_pixels 40000000"):
         read_image(bomb)  # refused from the header: decoding would say "not an image"
     with pytest.raises(InputError, match="not an image file"):
         read_image(bomb, max_pixels=0)  # no limit: OpenCV tries and finds the data broken
@@ -298,7 +298,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
         read_image(small_photo, max_pixels=w * h - 1)
     assert read_image(small_photo, max_pixels=w * h).shape == (h, w, 3)
     jpg = write_image(tmp_path / "f.jpg", read_image(small_photo))
-    with pytest.raises(InputError, match="above --max-pixels 1000"):
+    with pytest.raises(InputError, match="above max_pixels 1000"):
         read_image(jpg, max_pixels=1000)
     big = tmp_path / "big.bmp"
     big.write_bytes(b"BM" + bytes(64 * 2**20))  # over the 64 MB floor of the byte bound

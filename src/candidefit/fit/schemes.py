@@ -20,11 +20,13 @@ means the subject's right, so the subject's right eye (points 36-41) has negativ
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.model.candide import fingerprint_of
 from candidefit.util.text import _csv_rows, _int_cell, _read_text, _show
 
 __all__ = [
@@ -180,7 +182,8 @@ class LandmarkScheme:
     def to_dict(self) -> dict:
         """Plain-data (JSON-serialisable) form; :meth:`from_dict` inverts it."""
         pairs = []
-        for p, v, c in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist()):
+        for p, v, c in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist(),
+                           strict=True):
             item = {"point": p, "vertex": v, "contour": bool(c)}
             if self.point_names is not None:
                 item["name"] = self.point_names[p]
@@ -201,16 +204,47 @@ class LandmarkScheme:
                    [bool(q.get("contour", False)) for q in pairs],
                    None if d.get("point_names") is None else tuple(d["point_names"]))
 
-    def equals(self, other: LandmarkScheme) -> bool:
-        """True if both schemes have the same name, size, pairs, contour flags and names."""
-        return (isinstance(other, LandmarkScheme) and self.name == other.name
-                and self.n_points == other.n_points and self.point_names == other.point_names
-                and np.array_equal(self.point_indices, other.point_indices)
-                and np.array_equal(self.vertex_indices, other.vertex_indices)
-                and np.array_equal(self.contour, other.contour))
+    @cached_property
+    def fingerprint(self) -> str:
+        """The scheme's identity: SHA-256 over its :attr:`name`, :attr:`n_points`, the pairs
+        (:attr:`point_indices`, :attr:`vertex_indices`), :attr:`contour` and :attr:`point_names`
+        (:func:`~candidefit.model.candide.fingerprint_of`).
 
-    __eq__ = equals
-    __hash__ = object.__hash__
+        The name counts: it is what results and messages call the scheme, and a scheme has no
+        "where it came from" to leave out (unlike a model's path), so two schemes are equal
+        exactly when every field is (as :meth:`equals` always compared). ``==`` and ``hash``
+        are defined by it.
+
+        Returns
+        -------
+        str
+            64 hexadecimal digits (computed once; the arrays are read-only).
+        """
+        return fingerprint_of((np.array([self.n_points]), self.point_indices, self.vertex_indices, self.contour),
+                              ((self.name,), self.point_names))
+
+    def equals(self, other: LandmarkScheme) -> bool:
+        """True if both schemes have the same name, size, pairs, contour flags and point names
+        (the same :attr:`fingerprint`).
+
+        Parameters
+        ----------
+        other : LandmarkScheme
+            The scheme to compare with (anything else: False).
+
+        Returns
+        -------
+        bool
+        """
+        return isinstance(other, LandmarkScheme) and (self is other or self.fingerprint == other.fingerprint)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, LandmarkScheme):
+            return NotImplemented
+        return self.equals(other)
+
+    def __hash__(self) -> int:
+        return int(self.fingerprint[:16], 16)
 
 
 def _ibug68_names() -> tuple[str, ...]:

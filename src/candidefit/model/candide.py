@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +17,43 @@ from candidefit.errors import InputError
 __all__ = [
     "CandideModel",
     "deform",
+    "fingerprint_of",
 ]
+
+
+def fingerprint_of(arrays: Sequence[np.ndarray], texts: Sequence[tuple[str | None, ...] | None] = ()) -> str:
+    """SHA-256 (hex) of arrays and tuples of strings, each with its dtype and shape or length, so
+    that equal content gives the same digest and different content (or the same numbers in
+    another shape) does not.
+
+    Parameters
+    ----------
+    arrays : sequence of ndarray
+        Hashed as contiguous little-endian float64 (``-0.0`` as ``0.0``), int64 or bool by
+        their kind.
+    texts : sequence of (tuple of (str or None)) or None
+        Names; ``None`` (no names) and ``None`` items are hashed apart from any string.
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
+    h = hashlib.sha256()
+    for part in arrays:
+        arr = np.asarray(part)
+        kind = {"f": "<f8", "i": "<i8", "u": "<i8", "b": "|b1"}[arr.dtype.kind]
+        arr = np.ascontiguousarray(arr, dtype=kind)
+        if kind == "<f8":
+            arr = arr + 0.0  # -0.0 and 0.0 are the same number
+        h.update(f"array {kind} {arr.shape}\n".encode())
+        h.update(arr.tobytes())
+    for names in texts:
+        h.update(b"none\n" if names is None else f"names {len(names)}\n".encode())
+        for item in names or ():
+            h.update(b"\x00" if item is None else f"{len(item)}:{item}".encode(errors="surrogatepass"))
+    return h.hexdigest()
+
 
 def _unit_id(name: str) -> str:
     """Short identifier of a unit: ``AUV0``, ``FAP3``; the whole name for shape units."""
@@ -154,8 +193,46 @@ class CandideModel:
             "animation_unit_fap_units": list(self.animation_unit_fap_units),
         }
 
+    @cached_property
+    def fingerprint(self) -> str:
+        """The model's identity: SHA-256 over ``v̄`` (:attr:`vertices`), :attr:`triangles`,
+        ``S``, ``A`` and the shape and animation unit names (:func:`fingerprint_of`).
+
+        Not the :attr:`path` (the same model read from two places is one model), nor what the
+        fit never uses (default parameter values, global motion, texture, FAP unit comments).
+        ``==`` and ``hash`` are defined by it; :meth:`equals` compares every field.
+
+        Returns
+        -------
+        str
+            64 hexadecimal digits (computed once; the arrays are read-only).
+        """
+        return fingerprint_of((self.vertices, self.triangles, self.shape_units, self.animation_units),
+                              (self.shape_unit_names, self.animation_unit_names))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CandideModel):
+            return NotImplemented
+        return self is other or self.fingerprint == other.fingerprint
+
+    def __hash__(self) -> int:
+        return int(self.fingerprint[:16], 16)
+
     def equals(self, other: CandideModel, atol: float = 0.0) -> bool:
-        """True if both models have the same geometry, units, names and parameters."""
+        """True if both models have the same geometry, units, names, FAP units, default
+        parameters and global motion (within ``atol``); stricter than ``==`` (:attr:`fingerprint`).
+
+        Parameters
+        ----------
+        other : CandideModel
+            The model to compare with (anything else: False).
+        atol : float
+            Absolute tolerance of the array comparisons.
+
+        Returns
+        -------
+        bool
+        """
         if not isinstance(other, CandideModel):
             return False
         arrays = ("vertices", "triangles", "shape_units", "animation_units", "animation_parameters",
@@ -167,9 +244,6 @@ class CandideModel:
         return (self.shape_unit_names == other.shape_unit_names
                 and self.animation_unit_names == other.animation_unit_names
                 and self.animation_unit_fap_units == other.animation_unit_fap_units)
-
-    __eq__ = equals
-    __hash__ = object.__hash__
 
 
 def _norm(name: str) -> str:

@@ -74,23 +74,35 @@ def find_model(path: str | Path | None = None) -> Path:
                 return p
             raise InputError(f"model file not found ({how})", p)
     looked = "; ".join(f"{how}: {p}" for how, p in places)
+    # 'path' is this function's argument: a front end names it its own way (the command line's
+    # --model) through InputError.param; 'PATH' (upper case) is a placeholder, not the argument
     raise InputError(
-        "no CANDIDE-3 model found. Looked at " + looked + ". Provide one with --model PATH, "
-        f"set {MODEL_ENV_VAR}=PATH, or run 'candidefit model install PATH'.",
+        "no CANDIDE-3 model found. Looked at " + looked + ". Provide one as path=PATH, "
+        f"set {MODEL_ENV_VAR}=PATH, or run 'candidefit model install PATH'.", param="path",
     )
 
 
-_CACHE: dict[tuple[str, int, int], CandideModel] = {}
-
-
 def load_model(path: str | Path | None = None) -> CandideModel:
-    """Find (:func:`find_model`) and read (:func:`read_wfm`) the model; cached per file version."""
-    p = find_model(path).resolve()
-    st = p.stat()
-    key = (str(p), st.st_mtime_ns, st.st_size)
-    if key not in _CACHE:
-        _CACHE[key] = read_wfm(p)
-    return _CACHE[key]
+    """Find (:func:`find_model`) and read (:func:`read_wfm`) the model.
+
+    Every call reads the file (about 6 ms for CANDIDE-3): nothing is cached, so a changed file
+    is always seen. Read it once and pass the model on to fit many faces.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The ``.wfm`` file; default: :func:`find_model`'s search.
+
+    Returns
+    -------
+    CandideModel
+
+    Raises
+    ------
+    InputError
+        No model found, or the file is not a valid ``.wfm`` (naming the file and line).
+    """
+    return read_wfm(find_model(path).resolve())
 
 
 def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
