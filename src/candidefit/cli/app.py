@@ -40,6 +40,22 @@ model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help
 app.add_typer(model_app, name="model")
 
 
+def _print_version(value: bool) -> None:
+    """``--version``: print ``candidefit VERSION`` (:data:`candidefit._version.__version__`), exit 0."""
+    if value:
+        from candidefit._version import __version__
+
+        typer.echo(f"candidefit {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces."""
+
 
 @app.command()
 def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
