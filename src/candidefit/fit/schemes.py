@@ -220,7 +220,8 @@ class LandmarkScheme:
         str
             64 hexadecimal digits (computed once; the arrays are read-only).
         """
-        return fingerprint_of((np.array([self.n_points]), self.point_indices, self.vertex_indices, self.contour),
+        return fingerprint_of((np.array([self.n_points]), self.point_indices, self.vertex_indices,
+                               np.asarray(self.contour, dtype=bool)),
                               ((self.name,), self.point_names))
 
     def equals(self, other: LandmarkScheme) -> bool:

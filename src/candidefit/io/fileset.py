@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Literal
 
 from candidefit.errors import InputError
 from candidefit.util.atomic import _publishable, _unlink, temp_path
@@ -123,7 +124,7 @@ class FileSet:
     def __enter__(self) -> FileSet:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         self.discard()
         return False
 

@@ -62,7 +62,8 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
     if declared is None:
         raise InputError("missing 'n_points:' line before '{'", path, lines[i][0])
     i += 1
-    rows, close = [], None
+    rows: list[tuple[float, float]] = []
+    close = None
     while i < len(lines):
         ln, s = lines[i]
         i += 1
@@ -129,7 +130,7 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     out = np.array(pts, dtype=np.float64).reshape(-1, 2)
     if icol is not None:
         where: dict[int, int] = {}
-        for k, (j, ln) in enumerate(zip(idx, lns)):
+        for k, (j, ln) in enumerate(zip(idx, lns, strict=True)):
             if not 0 <= j < len(idx):
                 raise InputError(f"point index {j} out of range 0..{len(idx) - 1} (indices are 0-based)", path, ln)
             if j in where:
@@ -151,20 +152,21 @@ def _json_children(text: str, start: int, dec: json.JSONDecoder):
     """Start offsets of the members (array) or {key: value offset} (object) at ``text[start]``."""
     i = _skip_ws(text, start + 1)
     opener = text[start]
-    items: list | dict = [] if opener == "[" else {}
+    members: list[int] = []
+    keyed: dict[str, int] = {}
     closer = "]" if opener == "[" else "}"
     while i < len(text) and text[i] != closer:
         if opener == "{":
             key, i = dec.raw_decode(text, i)
             i = _skip_ws(text, _skip_ws(text, i) + 1)  # past ':'
-            items[key] = i
+            keyed[key] = i
         else:
-            items.append(i)
+            members.append(i)
         _, i = dec.raw_decode(text, i)
         i = _skip_ws(text, i)
         if i < len(text) and text[i] == ",":
             i = _skip_ws(text, i + 1)
-    return items
+    return keyed if opener == "{" else members
 
 
 def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
@@ -196,7 +198,7 @@ def _parse_json_points(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         raise InputError("empty landmark list", path, line_of(start))
     offsets = _json_children(text, start, dec)
     pts, lns = [], []
-    for k, (item, off) in enumerate(zip(obj, offsets)):
+    for k, (item, off) in enumerate(zip(obj, offsets, strict=True)):
         ln = line_of(off)
         if isinstance(item, dict) and "x" in item and "y" in item:
             item = [item["x"], item["y"]]

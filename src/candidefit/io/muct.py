@@ -24,7 +24,7 @@ import math
 import re
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -274,7 +274,7 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
         if not cells or all(not c.strip() for c in cells):
             continue
         name = cells[col["name"]].strip() if col["name"] < len(cells) else None
-        if len(cells) != len(header):
+        if len(cells) != len(header) or name is None:  # (no name: too few columns)
             skip(line, name, f"{len(cells)} columns, the header has {len(header)}")
             continue
         info = parse_muct_name(name)
@@ -365,7 +365,7 @@ def mirror_face(face: MuctFace) -> MuctFace:
     name = ("i" + face.name[2:]) if i.mirrored else ("ir" + face.name[1:])
     lm = mirror_landmarks(face.landmarks)
     lm.setflags(write=False)
-    return MuctFace(name, parse_muct_name(name), face.line, face.tag, lm)
+    return MuctFace(name, replace(i, mirrored=not i.mirrored), face.line, face.tag, lm)
 
 
 def _order_key(face: MuctFace):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -219,6 +220,52 @@ def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
     return values
 
 
+def _read_vertices(lines: _Lines) -> np.ndarray:
+    """The vertex list ``v̄`` (N x 3) after its ``# VERTEX LIST:`` header."""
+    n, _ = _count(lines, "vertices")
+    rows = []
+    for j in range(n):
+        ln, r, _c = lines.next_data(f"vertex {j + 1} of {n}")
+        rows.append(_floats(lines, ln, r, 3, f"vertex {j}"))
+    return np.array(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
+    """The face list (T x 3 vertex indices, each below ``n_v``) after its header."""
+    n, _ = _count(lines, "triangles")
+    rows = []
+    for j in range(n):
+        ln, r, _c = lines.next_data(f"triangle {j + 1} of {n}")
+        parts = r.split()
+        if len(parts) != 3:
+            raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
+        idx = [_int(lines, ln, p, f"a vertex index of triangle {j}") for p in parts]
+        for v in idx:
+            if not 0 <= v < n_v:
+                raise lines.error(f"triangle {j} names vertex {v}, which does not exist (0..{n_v - 1})", ln)
+        rows.append(idx)
+    return np.array(rows, dtype=np.int64).reshape(-1, 3)
+
+
+def _read_texture(lines: _Lines) -> tuple[str, ...]:
+    """The raw lines of the texture section (kept for writing the file back)."""
+    n, _ = _count(lines, "texture items")
+    tex = []
+    for j in range(n):
+        _ln, r, _c = lines.next_data(f"texture item {j + 1} of {n}")
+        tex.append(r)
+    return tuple(tex)
+
+
+def _read_global_motion(lines: _Lines) -> np.ndarray:
+    """The global motion block: rotation, scale and translation rows (3 x 3)."""
+    rows = []
+    for name in ("rotation", "scale", "translation"):
+        ln, r, _c = lines.next_data(f"the global motion {name}")
+        rows.append(_floats(lines, ln, r, 3, f"global motion {name}"))
+    return np.array(rows)
+
+
 def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel:
     """Parse the text of a CANDIDE ``.wfm`` file.
 
@@ -241,10 +288,10 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
     where = "<string>" if path is None else path
     text = _decode(text, where)
     lines = _Lines(text, where)
-    found: dict[str, object] = {}
-    fap_units = ()
-    shape_fap = ()
-    n_v = None
+    found: dict[str, Any] = {}
+    fap_units: tuple[str | None, ...] = ()
+    shape_fap: tuple[str | None, ...] = ()
+    n_v = -1  # vertices in the file; -1 until the vertex list is read
     while lines.i < len(lines.lines):
         raw = lines.lines[lines.i].strip()
         lines.i += 1
@@ -257,30 +304,13 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
             continue
         if sec in found:
             raise lines.error(f"section {raw!r} appears twice", lines.i)
-        if sec != "end" and sec != "vertices" and n_v is None:
+        if sec != "end" and sec != "vertices" and n_v < 0:
             raise lines.error(f"section {raw!r} before the vertex list", lines.i)
         if sec == "vertices":
-            n, _ = _count(lines, "vertices")
-            rows = []
-            for j in range(n):
-                ln, r, _c = lines.next_data(f"vertex {j + 1} of {n}")
-                rows.append(_floats(lines, ln, r, 3, f"vertex {j}"))
-            found[sec] = np.array(rows, dtype=np.float64).reshape(-1, 3)
-            n_v = n
+            found[sec] = _read_vertices(lines)
+            n_v = found[sec].shape[0]
         elif sec == "faces":
-            n, _ = _count(lines, "triangles")
-            rows = []
-            for j in range(n):
-                ln, r, _c = lines.next_data(f"triangle {j + 1} of {n}")
-                parts = r.split()
-                if len(parts) != 3:
-                    raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
-                idx = [_int(lines, ln, p, f"a vertex index of triangle {j}") for p in parts]
-                for v in idx:
-                    if not 0 <= v < n_v:
-                        raise lines.error(f"triangle {j} names vertex {v}, which does not exist (0..{n_v - 1})", ln)
-                rows.append(idx)
-            found[sec] = np.array(rows, dtype=np.int64).reshape(-1, 3)
+            found[sec] = _read_triangles(lines, n_v)
         elif sec == "animation_units":
             found[sec], names, fap_units = _read_units(lines, n_v, "animation units")
             found["animation_unit_names"] = names
@@ -293,18 +323,9 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
                 raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
             found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
         elif sec == "texture":
-            n, _ = _count(lines, "texture items")
-            tex = []
-            for j in range(n):
-                _ln, r, _c = lines.next_data(f"texture item {j + 1} of {n}")
-                tex.append(r)
-            found[sec] = tuple(tex)
+            found[sec] = _read_texture(lines)
         elif sec == "global_motion":
-            rows = []
-            for name in ("rotation", "scale", "translation"):
-                ln, r, _c = lines.next_data(f"the global motion {name}")
-                rows.append(_floats(lines, ln, r, 3, f"global motion {name}"))
-            found[sec] = np.array(rows)
+            found[sec] = _read_global_motion(lines)
         elif sec == "end":
             found[sec] = True
             break
@@ -320,7 +341,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
         lines.i += 1
         if raw and not raw.startswith("#"):
             raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if "global_motion" in found:
         kwargs["global_motion"] = found["global_motion"]
     return CandideModel(
@@ -415,8 +436,8 @@ def format_wfm(model: CandideModel) -> str:
                          model.animation_unit_fap_units, "ANIMATION UNITS LIST")
     out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units,
                          "SHAPE UNITS LIST")
-    for header, vals in (("ANIMATION PARAMETERS", model.animation_parameters),
-                         ("SHAPE PARAMETERS", model.shape_parameters)):
+    for header, vals in (("ANIMATION PARAMETERS", np.asarray(model.animation_parameters)),
+                         ("SHAPE PARAMETERS", np.asarray(model.shape_parameters))):
         nz = np.flatnonzero(vals)
         out += [f"# {header}:", str(nz.size)] + [f"{i} {_fmt(vals[i])}" for i in nz] + [""]
     out += ["# TEXTURE:", str(len(model.texture))] + list(model.texture) + [""]

@@ -137,7 +137,7 @@ def remove_stale_temp_files(folder: str | Path) -> list[Path]:
     list of Path
         The files removed.
     """
-    removed = []
+    removed: list[Path] = []
     try:
         names = os.listdir(folder)
     except OSError:

@@ -75,7 +75,7 @@ def _size_text(n: int) -> str:
     return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n} bytes"
 
 
-def _check_stat(st: os.stat_result, path: Path, max_bytes: int, what: str) -> None:
+def _check_stat(st: os.stat_result, path: Path, max_bytes: int | None, what: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"is {file_kind(st.st_mode)}, not a {what} file", path)
     if max_bytes is not None and st.st_size > max_bytes:

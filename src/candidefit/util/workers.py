@@ -1,4 +1,5 @@
-"""Worker processes of the experiments (:mod:`candidefit.evaluation.protocol`, :mod:`candidefit.evaluation.prior_study`).
+"""Worker processes of the experiments (:mod:`candidefit.evaluation.protocol`,
+:mod:`candidefit.evaluation.prior_study`).
 
 :func:`run_in_workers` runs a function over a list of tasks in a process pool and yields the
 results as they finish, with the interrupt handling both experiments need: Ctrl-C (SIGINT)
@@ -37,7 +38,7 @@ def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters:
     from threadpoolctl import threadpool_limits
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    warnings.filters[:] = warning_filters
+    warnings.filters[:] = warning_filters  # type: ignore[index]  # typeshed: a Sequence; it is a list
     threadpool_limits(1)  # in force for the worker's life (nothing restores it)
     if initializer is not None:
         initializer(*initargs)
