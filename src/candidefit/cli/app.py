@@ -15,6 +15,7 @@ import sys
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -79,14 +80,20 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
     con.print("[bold]shape units:[/bold] " + "; ".join(summary["shape_unit_names"]))
     con.print("[bold]animation units:[/bold] " + "; ".join(
         f"{i}" + (f" [{u}]" if u else "") for i, u in zip(summary["animation_unit_ids"],
-                                                          summary["animation_unit_fap_units"])))
+                                                          summary["animation_unit_fap_units"], strict=True)))
 
 
 @app.command()
 def subsets(
-    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68, ibug49, all, or a CSV file (point,vertex)."),
+    landmarks: str = typer.Option(
+        "ibug68", "--landmarks",
+        help="Landmark scheme: ibug68, ibug49, all, or a CSV file (point,vertex).",
+    ),
     lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
-    full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S instead of the rows of the feature-point vertices."),
+    full: bool = typer.Option(
+        False, "--full-columns",
+        help="Correlate the full columns of A and S instead of the rows of the feature-point vertices.",
+    ),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -102,7 +109,7 @@ def subsets(
     scheme = get_scheme(landmarks, m)
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full)
     s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full)
-    out = {
+    out: dict[str, Any] = {
         "landmarks": scheme.name,
         "feature_points": int(len(scheme.vertex_indices)),
         "lambda_c": lc,
@@ -165,7 +172,8 @@ def bench(
     for col in ("method", "ms median", "ms p90", "mse px²", "e_flip"):
         t.add_column(col, justify="right" if col != "method" else "left")
     for name, d in out["methods"].items():
-        t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+        t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}",
+                  f"{d['e_flip_mean']:.2f}")
     Console().print(t)
     if out.get("eos"):
         e = out["eos"]
@@ -311,7 +319,7 @@ def _is_usage_error(exc: Exception) -> bool:
     return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
 
 
-def _usage_error(exc: Exception, argv: list[str] | None) -> int:
+def _usage_error(exc: Any, argv: list[str] | None) -> int:
     """One error line for a usage error (exit status 2); the help of a bare group goes to stdout.
 
     ``candidefit`` (or ``candidefit model``) without a command prints the help on stdout, then

@@ -37,7 +37,7 @@ FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--cam
 
 def cli_message(exc) -> str:
     """The one-line message of a candidefit error, with library argument names as flags."""
-    name = FLAG_NAMES.get(getattr(exc, "param", None))
+    name = FLAG_NAMES.get(getattr(exc, "param", None) or "")
     return str(exc.with_param_name(name) if name else exc)
 
 

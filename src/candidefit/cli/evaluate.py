@@ -9,8 +9,9 @@ beside an image; ``dlib``: every detected face); warning lines (unreadable image
 ``dlib`` group skipped without dlib/OpenCV) go to stderr as ``candidefit: warning: ...``.
 With ``--data muct`` the MUCT faces are fitted (``--muct FILE``, ``--subset``, ``--faces``);
 the printed tables are the paper's 104-face protocol beside the paper, every face, every camera,
-the consistency measures and the issue's targets; a skipped row is one warning line. Bad options raise :class:`~candidefit.errors.InputError` (one line, exit 2); ``--jobs`` above the
-usable CPUs is capped to them with one warning line; Ctrl-C stops the workers and exits with 130.
+the consistency measures and the issue's targets; a skipped row is one warning line. Bad options
+raise :class:`~candidefit.errors.InputError` (one line, exit 2); ``--jobs`` above the usable CPUs
+is capped to them with one warning line; Ctrl-C stops the workers and exits with 130.
 """
 
 from __future__ import annotations
@@ -111,7 +112,10 @@ def evaluate(
     trials: int = typer.Option(200, "--trials", min=1, help="Number of synthetic faces."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
     noise: float = typer.Option(1.0, "--noise", help="Synthetic pixel noise σ (px)."),
-    landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all (--data muct: muct68)."),
+    landmarks: str = typer.Option(
+        "ibug68", "--landmarks",
+        help="Landmark scheme: ibug68 or all (--data muct: muct68).",
+    ),
     lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
     lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs)."),
@@ -154,6 +158,7 @@ def evaluate(
     if prior_study:
         _prior_study(m, output, json_out, _capped_jobs(jobs), seed, err)
         return
+    assert config is not None  # built above unless prior_study
     config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True,

@@ -23,8 +23,10 @@ if it failed), for several inputs ``{"images": [per-image object, ...]}``.
 from __future__ import annotations
 
 import os
+import signal
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -45,7 +47,10 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-MethodOpt = typer.Option("DLT-S-lambda", "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")
+MethodOpt = typer.Option(
+    "DLT-S-lambda", "--method",
+    help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.",
+)
 LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
 PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, "
                         "area-normals or turn-hinge (docs/estimator.md).")
@@ -53,9 +58,17 @@ LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the
 CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
 FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
 ContourOpt = typer.Option("dynamic", "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")
-UpsampleOpt = typer.Option(None, "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).")
+UpsampleOpt = typer.Option(
+    None, "--upsample",
+    help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).",
+)
 CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
-MinScoreOpt = typer.Option(None, "--min-score", help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); lower ones are ignored, also by --all-faces.", show_default=False)
+MinScoreOpt = typer.Option(
+    None, "--min-score",
+    help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); "
+         "lower ones are ignored, also by --all-faces.",
+    show_default=False,
+)
 
 
 def _printable(text) -> str:
@@ -73,6 +86,11 @@ def _error(message) -> None:
 def _warning(message) -> None:
     """``candidefit: warning: MESSAGE`` as exactly one stderr line (:func:`cli_common.warning_line`)."""
     warning_line(_printable(message))
+
+
+def _warning_counter(counts: Counter) -> Callable[[int, object], None]:
+    """A tracker's ``on_frame(k, face)`` that counts the frame's warnings in ``counts``."""
+    return lambda _k, face: _count_warnings(counts, face)
 
 
 def _count_warnings(counts: Counter, face) -> None:
@@ -150,7 +168,10 @@ def _interruptible(tail: str = "the input in progress was not written"):
     return wrap
 
 
-MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).")
+MaxPixelsOpt = typer.Option(
+    None, "--max-pixels",
+    help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).",
+)
 
 
 def _max_pixels(value: int | None) -> int:
@@ -209,11 +230,29 @@ def _face_line(k: int, face) -> str:
 @_interruptible()
 def fit(
     images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
-    output: Path | None = typer.Option(None, "-o", "--output", help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE arguments; nothing is written in the --image/--image-size form without -o)."),
-    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1 of the best)."),
-    landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) instead of detection."),
-    image: Path | None = typer.Option(None, "--image", help="The photo the --landmarks belong to (for its size and the overlay)."),
-    image_size: tuple[int, int] | None = typer.Option(None, "--image-size", help="Image width and height in pixels, when there is no photo.", show_default=False),
+    output: Path | None = typer.Option(
+        None, "-o", "--output",
+        help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE "
+             "arguments; nothing is written in the --image/--image-size form without -o).",
+    ),
+    all_faces: bool = typer.Option(
+        False, "--all-faces",
+        help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1"
+             " of the best).",
+    ),
+    landmarks: Path | None = typer.Option(
+        None, "--landmarks",
+        help="Landmarks of one face (.pts, .csv, .json) instead of detection.",
+    ),
+    image: Path | None = typer.Option(
+        None, "--image",
+        help="The photo the --landmarks belong to (for its size and the overlay).",
+    ),
+    image_size: tuple[int, int] | None = typer.Option(
+        None, "--image-size",
+        help="Image width and height in pixels, when there is no photo.",
+        show_default=False,
+    ),
     scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of --landmarks: ibug68, ibug49, all or a CSV file."),
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
@@ -268,7 +307,7 @@ def fit(
     names = output_names([Path(p).stem if p is not None else "landmarks" for p in inputs])
     results: list[dict] = []
     n_ok = n_failed = 0
-    for path, (name, note) in zip(inputs, names):  # one iteration per photo
+    for path, (name, note) in zip(inputs, names, strict=True):  # one iteration per photo
         source = path if path is not None else landmarks
         entry: dict = {"image": None if path is None else str(path), "faces": []}
         try:
@@ -349,14 +388,30 @@ class _FrameBar:
 @_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
 def track(
     videos: list[Path] = typer.Argument(..., help="Video files (mp4, avi, mov, mkv...)."),
-    output: Path = typer.Option(Path("."), "-o", "--output", help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4."),
-    smooth: float | None = typer.Option(None, "--smooth", help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none)."),
-    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape is then shared by all later frames."),
+    output: Path = typer.Option(
+        Path("."), "-o", "--output",
+        help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4.",
+    ),
+    smooth: float | None = typer.Option(
+        None, "--smooth",
+        help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none).",
+    ),
+    settle_frames: int = typer.Option(
+        10, "--settle-frames",
+        help="Frames whose median shape is then shared by all later frames.",
+    ),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
-    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). --no-warm-start fits every frame cold."),
+    warm_start: bool = typer.Option(
+        True, "--warm-start/--no-warm-start",
+        help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). "
+             "--no-warm-start fits every frame cold.",
+    ),
     video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
     max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many frames."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar with frames per second on stderr."),
+    progress: bool = typer.Option(
+        True, "--progress/--no-progress",
+        help="Progress bar with frames per second on stderr.",
+    ),
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
@@ -384,7 +439,7 @@ def track(
     detector = DlibDetector(upsample=upsample, cnn=cnn)
     summaries, n_ok, n_failed = [], 0, 0
     names = output_names([Path(v).stem for v in videos])
-    for video, (name, note) in zip(videos, names):  # one iteration per video
+    for video, (name, note) in zip(videos, names, strict=True):  # one iteration per video
         entry: dict = {"video": str(video)}
         try:
             if note is not None:
@@ -396,7 +451,7 @@ def track(
                                   share_shape=share_shape, warm_start=warm_start, smooth=smooth,
                                   write_video=video_out, progress=bar if progress and not json_out else None,
                                   max_frames=max_frames, min_score=min_score, name=name,
-                                  on_frame=lambda _k, face, c=counts: _count_warnings(c, face))
+                                  on_frame=_warning_counter(counts))
             entry.update(res.summary())
             if counts:
                 _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
@@ -408,7 +463,7 @@ def track(
                 stderr_line(_printable(f"{video}: interrupted after {res.n_frames} frames; "
                                        + (f"wrote {', '.join(written)} (complete: false)" if written
                                           else "nothing written")))
-                raise Interrupted(res.interrupted)
+                raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
             if res.n_found == 0:
                 raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
             n_ok += 1
@@ -454,7 +509,10 @@ def find_demo_images() -> Path:
 @_interruptible()
 def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
-    images_dir: Path | None = typer.Option(None, "--images", help="Folder of the demo photos (default ../shared/images)."),
+    images_dir: Path | None = typer.Option(
+        None, "--images",
+        help="Folder of the demo photos (default ../shared/images).",
+    ),
     method: str = MethodOpt,
     camera: str | None = CameraOpt,
     max_pixels: int | None = MaxPixelsOpt,

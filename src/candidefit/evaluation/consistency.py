@@ -144,7 +144,7 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
             continue
         mirrored = v[sorted(neighbours[i])] * _FLIP_X if neighbours[i] else np.zeros((0, 3))
 
-        def overlap(j):
+        def overlap(j, mirrored=mirrored):
             own = v[sorted(neighbours[j])] if neighbours[j] else np.zeros((0, 3))
             if not len(own) or not len(mirrored):
                 return 0

@@ -351,7 +351,7 @@ def _plot(study: dict, path: Path) -> None:
     panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras", 1.0),
               ("vertex_mse", "synthetic vertex_mse (model units²)", 1.0),
               ("identity_spread", "identity spread (lower: more consistent)", 1.0))
-    for ax, (key, label, _) in zip(axes, panels):
+    for ax, (key, label, _) in zip(axes, panels, strict=True):
         for prior in priors:
             pts = [r for r in rows if r["prior"] == prior and r["lambda_floor"] is None]
             ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)

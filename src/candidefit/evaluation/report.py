@@ -270,7 +270,7 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     fig, axes = plt.subplots(2, 1, figsize=(10, 6.8 if named else 6), sharex=True)
     for v in variants:
         recs = per[v]
-        for ax, key in zip(axes, ("mse_px2", "e_flip")):
+        for ax, key in zip(axes, ("mse_px2", "e_flip"), strict=True):
             ys = np.array([getattr(recs[i], key) if recs[i].ok else np.nan for i in order], dtype=float)
             ax.plot(np.arange(len(order)), ys, ".-", lw=0.8, ms=3, label=v)
     axes[0].set_ylabel("MSE (px²)")
@@ -322,7 +322,8 @@ def _protocol(summary: dict) -> str:
             f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
             "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
             f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
-            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, offset ±{syn['offset_range']:g}; "
+            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, "
+            f"offset ±{syn['offset_range']:g}; "
             f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
         ]
     else:
@@ -649,7 +650,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                  _fmt(p["pitch_diff_mean_deg"]), _fmt(p["pitch_diff_sd_deg"])] for k, p in cons["rig"]["pairs"].items()]
         if rows:
             parts += ["## Rig consistency (DLT-S-lambda)", "",
-                      markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"], rows), ""]
+                      markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"],
+                                     rows), ""]
         rows = [[n, _fmt(u["icc"]), _fmt(u["within_over_between"]), str(u["faces"])]
                 for n, u in cons["identity"]["units"].items()]
         if rows:

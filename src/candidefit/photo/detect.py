@@ -420,7 +420,7 @@ class DlibDetector:
             boxes, scores = boxes[keep], scores[keep]
         rect = self._dlib.rectangle
         dets = []
-        for box, score in zip(boxes, scores):  # loop over faces (a few), not points
+        for box, score in zip(boxes, scores, strict=True):  # loop over faces (a few), not points
             shape = self._predictor(rgb, rect(*(int(v) for v in box)))
             pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
             dets.append(Detection(box=tuple(box), landmarks=pts, scheme="ibug68", confidence=float(score)))

@@ -376,7 +376,8 @@ def draw_overlay(
     if e.ndim != 2 or e.shape[1] != 2 or not np.issubdtype(e.dtype, np.integer):
         raise InputError(f"edges must be an (E, 2) integer array, got shape {e.shape} {e.dtype}")
     if e.size and (e.min() < 0 or e.max() >= len(mesh)):
-        raise InputError(f"edges refer to vertex {int(e.max()) if e.max() >= len(mesh) else int(e.min())}, but there are {len(mesh)} mesh points")
+        bad = int(e.max()) if e.max() >= len(mesh) else int(e.min())
+        raise InputError(f"edges refer to vertex {bad}, but there are {len(mesh)} mesh points")
     _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], mesh_color, t)
 
     lm = None if landmarks is None else _points(landmarks, "landmarks", allow_nan=True)
@@ -497,7 +498,8 @@ def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack) -> Iterat
                 break
             index += 1
     if declared > 0 and index + 1 < declared - 1:  # container counts are estimates: allow 1 off
-        warnings.warn(f"{path}: decoded {index + 1} frames, the file declares {int(declared)} (truncated?)", stacklevel=2)
+        warnings.warn(f"{path}: decoded {index + 1} frames, the file declares {int(declared)} (truncated?)",
+                      stacklevel=2)
 
 
 def count_video_frames(path: str | Path) -> int:
@@ -554,7 +556,8 @@ class VideoOverlayWriter:
         suffix = self.path.suffix.lower()
         if fourcc is None:
             if suffix not in DEFAULT_FOURCC:
-                raise InputError(f"unknown video type {self.path.suffix or '(no suffix)'!r}; use .mp4 or .avi", path=self.path)
+                raise InputError(f"unknown video type {self.path.suffix or '(no suffix)'!r}; use .mp4 or .avi",
+                                 path=self.path)
             fourcc = DEFAULT_FOURCC[suffix]
         if not isinstance(fourcc, str) or len(fourcc) != 4:
             raise InputError(f"a fourcc must be 4 characters, got {fourcc!r}")
@@ -598,10 +601,12 @@ class VideoOverlayWriter:
                 writer = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, size)
             if not writer.isOpened():
                 writer.release()
-                raise InputError(f"OpenCV cannot write {self.path.suffix} video with codec {self.fourcc!r}", path=self.path)
+                raise InputError(f"OpenCV cannot write {self.path.suffix} video with codec {self.fourcc!r}",
+                                 path=self.path)
             self._writer, self.frame_size = writer, size
         elif size != self.frame_size:
-            raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.path)
+            raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
+                             f"the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.path)
         self._writer.write(np.ascontiguousarray(frame))
         self.frames_written += 1
 

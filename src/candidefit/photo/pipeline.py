@@ -803,8 +803,8 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
                reprojection_rmse_px=r.reprojection_rmse_px)
     s = r.shape if shape is None else shape
     a = r.animation if animation is None else animation
-    row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s)})
-    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a)})
+    row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s, strict=True)})
+    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a, strict=True)})
     return row
 
 
