@@ -59,6 +59,7 @@ def bad_inputs(tmp_path_factory) -> dict:
     return {"text": d / "notes.jpg", "noface": d / "blank.png", "missing": d / "missing.png"}
 
 
+@pytest.mark.slow
 def test_fit_photo_json_and_files(small_photo, tmp_path):
     r = Run(["fit", small_photo, "-o", tmp_path, "--json", "--method", "A6-WP"])
     assert r.code == 0, r.stderr
@@ -67,7 +68,8 @@ def test_fit_photo_json_and_files(small_photo, tmp_path):
     face = d["faces"][0]
     assert face["method"] == "A6-WP" and len(face["box"]) == 4
     assert set(face["timing"]) == {"detection", "landmarks", "fit"}
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.json", "face_face0.obj", "face_face0.ply", "face_overlay.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.json", "face_face0.obj", "face_face0.ply",
+                                                          "face_overlay.png"]
     assert json.loads((tmp_path / "face.json").read_text())["faces"][0]["box"] == face["box"]
 
 

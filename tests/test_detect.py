@@ -14,7 +14,7 @@ cv2 = pytest.importorskip("cv2")
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
 from candidefit.photo import detect  # noqa: E402
-from candidefit.photo.detect import (
+from candidefit.photo.detect import (  # noqa: E402
     Detection,
     DlibDetector,
     LandmarkDetector,
@@ -37,7 +37,8 @@ def detector() -> DlibDetector:
 @pytest.fixture(scope="module")
 def images(shared_dir):
     folder = shared_dir / "images"
-    return {name: cv2.imread(str(folder / name)) for name in ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")}
+    names = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
+    return {name: cv2.imread(str(folder / name)) for name in names}
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +53,7 @@ def test_detector_satisfies_protocol(detector):
 
 # Mean landmark error of dlib vs the iBUG annotation, in units of the inter-ocular distance
 # (outer eye corners 36-45), measured: einstein.jpg 0.074, image_0010.png 0.028.
+@pytest.mark.slow
 @pytest.mark.parametrize("name, bound", [("einstein.jpg", 0.10), ("image_0010.png", 0.05)])
 def test_landmarks_match_annotation(shared_dir, detections, name, bound):
     ref = read_pts(shared_dir / "images" / (Path(name).stem + ".pts"))
@@ -98,10 +100,12 @@ def test_one_face_each(detections, images, name):
 @pytest.mark.parametrize("kind", ["uniform", "noise"])
 def test_no_face(detector, kind):
     rng = np.random.default_rng(3)
-    img = np.full((240, 320, 3), 128, np.uint8) if kind == "uniform" else rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    img = (np.full((240, 320, 3), 128, np.uint8) if kind == "uniform"
+           else rng.integers(0, 256, (240, 320, 3), dtype=np.uint8))
     assert detector.detect(img) == []
 
 
+@pytest.mark.slow
 def test_explicit_upsample_and_grey(images):
     img = images["obama.jpg"]
     single = DlibDetector(upsample=0).detect(img)
@@ -110,6 +114,7 @@ def test_explicit_upsample_and_grey(images):
     assert len(grey) == 1 and box_iou(np.array(grey[0].box), np.array(single[0].box))[0, 0] > 0.8
 
 
+@pytest.mark.slow
 def test_einstein_upsample_one_alone_misses_the_annotated_face(shared_dir, images):
     """Documents why 'auto' merges scans: dlib at upsampling 1 only finds the small face."""
     ref = read_pts(shared_dir / "images" / "einstein.pts")

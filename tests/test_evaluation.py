@@ -250,6 +250,7 @@ def real_run(model, shared_dir, detector):
     return run_evaluation(cfg, model, detector=detector, warn=warned.append), warned
 
 
+@pytest.mark.slow
 def test_real_faces_annotated_and_dlib_groups(real_run):
     res, warned = real_run
     s = res.summary
@@ -273,6 +274,7 @@ def test_real_faces_annotated_and_dlib_groups(real_run):
     assert s["variants"]["A6-WP"]["faces"] == 7
 
 
+@pytest.mark.slow
 def test_real_report_files_per_group(real_run, tmp_path):
     res, _ = real_run
     files = write_report(res, tmp_path / "out")
@@ -316,6 +318,7 @@ def test_unreadable_images_are_skipped_with_one_line_each(model, shared_dir, tmp
     assert "broken.jpg" in warned[0] and "empty.png" in warned[1]
 
 
+@pytest.mark.slow
 def test_cli_real_prints_warnings_and_groups(shared_dir, tmp_path, capsys, detector):
     folder = _folder_with_bad_images(shared_dir, tmp_path)
     _app()(args=["evaluate", "--data", "real", "--images", str(folder), "--variants", "A6-WP,DLT-S-lambda",

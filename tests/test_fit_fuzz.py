@@ -104,6 +104,7 @@ def landmarks_and_options(draw, face):
     return arr, opts, size
 
 
+@pytest.mark.slow
 @FUZZ
 @given(data=st.data())
 def test_fit_landmarks_returns_a_result_or_a_library_error(model, face, data):

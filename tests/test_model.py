@@ -78,7 +78,7 @@ def test_shipped_unit_ids_and_fap_units(model):
     assert model.animation_unit_fap_units[model.animation_unit_index("FAP3")] == "MNS"
     assert model.animation_unit_fap_units[model.animation_unit_index("FAP 6")] == "MW"
     # the eyeball FAPs 23-30 name no FAP unit in the file; all other FAPs do
-    no_unit = {i for i, f in zip(model.animation_unit_ids, model.animation_unit_fap_units) if f is None}
+    no_unit = {i for i, f in zip(model.animation_unit_ids, model.animation_unit_fap_units, strict=True) if f is None}
     assert no_unit == set(AUV_IDS) | {f"FAP{i}" for i in range(23, 31)}
     assert set(model.animation_unit_fap_units[11:]) == {"MNS", "MW", "IRISD", "ENS", "ES", None}
     assert model.animation_unit_names[0] == "AUV0 Upper lip raiser (AU10)"
@@ -422,7 +422,17 @@ def places(tmp_path, monkeypatch, model_path):
     paths["shared"] = model_path
     monkeypatch.delenv(MODEL_ENV_VAR, raising=False)
     monkeypatch.setattr(lookup, "user_model_path", lambda: paths["user"])
+    # the shared copy as seen from a checkout, also when the package is installed elsewhere
+    # (CI's core environment: 'pip install .', not editable)
+    monkeypatch.setattr(lookup, "_repo_shared_path", lambda: paths["shared"])
     return paths
+
+
+def test_repo_shared_path_is_beside_the_checkout(model_path):
+    src = Path(lookup.__file__).resolve().parents[2]
+    if src.name != "src" or not (src.parent / "pyproject.toml").is_file():
+        pytest.skip(f"candidefit is installed outside a checkout ({src}): no ../shared beside it")
+    assert lookup._repo_shared_path().resolve() == model_path.resolve()
 
 
 def test_lookup_order(places, monkeypatch, tmp_path):

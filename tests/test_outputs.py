@@ -30,7 +30,7 @@ from candidefit.photo.imaging import (  # noqa: E402
     read_image,
     write_image,
 )
-from candidefit.photo.pipeline import (
+from candidefit.photo.pipeline import (  # noqa: E402
     MAX_NAME_BYTES,
     check_output_dir,
     fit_image,
@@ -238,7 +238,7 @@ def test_same_stems_and_long_stem_via_cli(small_photo, fast_detector, tmp_path):
     d = json.loads(r.stdout)
     names = [e["outputs"]["name"] for e in d["images"]]
     assert names[:2] == ["face", "face-2"] and len(os.fsencode(names[2])) <= MAX_NAME_BYTES
-    for e, src in zip(d["images"], [tmp_path / "a" / "face.png", tmp_path / "b" / "face.png", long]):
+    for e, src in zip(d["images"], [tmp_path / "a" / "face.png", tmp_path / "b" / "face.png", long], strict=True):
         assert json.loads((out / f"{e['outputs']['name']}.json").read_text())["image"] == str(src)
         check_set(out / f"{e['outputs']['name']}.json")
     assert "notes" not in d["images"][0] and "face-2" in d["images"][1]["notes"][0]
@@ -324,6 +324,7 @@ def _clip(path: Path, photo: Path, n: int, size=(320, 240)) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_non_utf8_paths_do_not_crash(small_photo, fast_detector, tmp_path):
     """OpenCV crashes (SIGSEGV) on such a str; every path now reaches it as bytes or an ASCII link."""
     d = tmp_path / BAD
@@ -381,6 +382,7 @@ def test_an_unexpected_exception_is_reported_against_its_input(small_photo, fast
 # --------------------------------------------------------------------------- track
 
 
+@pytest.mark.slow
 def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, model, tmp_path):
     pytest.importorskip("dlib")
     from candidefit.photo.detect import DlibDetector

@@ -40,10 +40,11 @@ def test_study_configs_cover_every_prior_and_the_references():
     assert any(c.lambda_floor is not None for c in configs)
 
 
-def test_small_prior_study_run_and_files(model, tmp_path):
+def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):
     configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0),
                StudyConfig("normals-hinge λ_t=5", "DLT-S-lambda", "normals-hinge", 5.0)]
-    study = run_prior_study(model, configs, subject_step=92, trials=2, frontal=24)
+    study = run_prior_study(model, configs, subject_step=92, trials=2, frontal=24,
+                            muct_path=shared_dir / "muct" / "muct68.csv")
     assert study["frontal_faces"] == 24 and study["camera_subjects"] == 2
     a6, normals, hinge = study["rows"]
     assert a6["frontal_below_a6_wp"] == 0.0  # never strictly below itself
@@ -62,11 +63,12 @@ def test_small_prior_study_run_and_files(model, tmp_path):
 _TIMINGS = {"wall_s", "time_ms_median"}
 
 
-def test_prior_study_with_two_workers_gives_the_same_numbers(model):
+@pytest.mark.slow
+def test_prior_study_with_two_workers_gives_the_same_numbers(model, shared_dir):
     """jobs=2 (candidefit.util.workers.run_in_workers) computes exactly what jobs=1 does, rows in
     the configurations' order; only the timings differ."""
     configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0)]
-    kw = dict(subject_step=92, trials=2, frontal=6)
+    kw = dict(subject_step=92, trials=2, frontal=6, muct_path=shared_dir / "muct" / "muct68.csv")
     one = run_prior_study(model, configs, jobs=1, **kw)
     seen = []
     two = run_prior_study(model, configs, jobs=2, progress=lambda done, total: seen.append((done, total)), **kw)

@@ -176,6 +176,7 @@ def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face)
     np.testing.assert_array_equal(warm_start_point(r, 1.0).animation, np.zeros_like(r.animation))
 
 
+@pytest.mark.slow
 def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
     """The same landmarks 30 times with the shape fixed (a static video once settled): the leaky
     warm start with the camera re-estimated settles near the cold fit (a fixed point), instead
