@@ -102,7 +102,7 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     "faces", "repeat"}`` (each fit timed ``repeat`` times, fastest kept, median over faces).
     """
     try:
-        import eos  # type: ignore[import-not-found]
+        import eos
     except ImportError:
         return None
     from threadpoolctl import threadpool_limits

@@ -77,7 +77,7 @@ def head_pose(result) -> tuple[float, float, float]:
         try:
             import cv2
         except ImportError:
-            cv2 = None
+            cv2 = None  # type: ignore[assignment]  # (OpenCV is optional)
         if cv2 is not None:
             w, h = result.image_size
             f = float(max(w, h))
@@ -96,7 +96,8 @@ def head_pose(result) -> tuple[float, float, float]:
 
                 depth = (X @ rotation_matrix(rv.ravel()).T)[:, 2] + float(tv.ravel()[2])
                 if np.all(depth > 0):
-                    return tuple(float(a) for a in euler_from_axis_angle(rv.ravel()))
+                    yaw, pitch, roll = (float(a) for a in euler_from_axis_angle(rv.ravel()))
+                    return yaw, pitch, roll
             return nan
     pose = result.pose_dict()
     if pose is None:
@@ -129,7 +130,7 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     """
     v = np.asarray(model.vertices, dtype=float)
     T = np.asarray(model.triangles)
-    neighbours = [set() for _ in range(len(v))]
+    neighbours: list[set[int]] = [set() for _ in range(len(v))]
     for a, b, c in T:
         neighbours[a] |= {b, c}
         neighbours[b] |= {a, c}
@@ -154,7 +155,7 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
         scores = [overlap(j) for j in cand]
         best = int(np.argmax(scores))
         # prefer the vertex itself when it ties (a midline duplicate maps to itself)
-        if i in cand and scores[list(cand).index(i)] == scores[best]:
+        if i in cand and scores[cand.tolist().index(i)] == scores[best]:
             out[i] = i
         else:
             out[i] = cand[best]
@@ -405,13 +406,15 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
                                         mirror)[0]
     subj = np.array([r.subject for r in rows])
     units = {}
+    iccs: list[float] = []
+    ratios: list[float] = []
     for j, name in enumerate(shape_names):
         icc, ratio = intraclass_correlation(S[:, j], subj)
-        if icc is None:
+        if icc is None or ratio is None:  # (None together: fewer than two subjects)
             continue
         units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
-    iccs = [u["icc"] for u in units.values()]
-    ratios = [u["within_over_between"] for u in units.values()]
+        iccs.append(icc)
+        ratios.append(ratio)
     return {"icc_mean": float(np.mean(iccs)) if iccs else None,
             "within_over_between_median": float(np.median(ratios)) if ratios else None,
             "units": units, "subjects": int(np.unique(subj).size)}
@@ -440,12 +443,12 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
     cams = sorted({c for s in shots.values() for c in s} - {reference})
     pairs = {}
     for c in cams:
-        dy, dp = [], []
+        yaws, pitches = [], []
         for s in shots.values():
             if reference in s and c in s:
-                dy.append(s[c].yaw - s[reference].yaw)
-                dp.append(s[c].pitch - s[reference].pitch)
-        dy, dp = np.array(dy, float), np.array(dp, float)
+                yaws.append(s[c].yaw - s[reference].yaw)
+                pitches.append(s[c].pitch - s[reference].pitch)
+        dy, dp = np.array(yaws, float), np.array(pitches, float)
         dy, dp = dy[np.isfinite(dy)], dp[np.isfinite(dp)]
         pairs[f"{reference}-{c}"] = {
             "shots": int(dy.size),

@@ -8,9 +8,11 @@ MUCT faces into the JSON object of ``--json`` (docs/evaluation.md, "MUCT").
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
+from candidefit.errors import InputError
 from candidefit.evaluation.consistency import (
     FitParams,
     identity_consistency,
@@ -18,12 +20,12 @@ from candidefit.evaluation.consistency import (
     mirror_unit_pairs,
     rig_consistency,
 )
-from candidefit.io.muct import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, parse_muct_name
+from candidefit.io.muct import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
 
 #: The paper's MUCT figures (Grasshof et al. 2015, Sec. 4): 104 frontal faces, 49 points.
-PAPER_MUCT = {
+PAPER_MUCT: dict[str, Any] = {
     "faces": 104,
     "points": 49,
     "estimable_animation_units": 38,
@@ -92,13 +94,21 @@ def variant_stats(recs: Sequence) -> dict:
     }
 
 
+def _parts(face_name: str) -> MuctName:
+    """The parts of a record's MUCT face name (the reader accepts no other names)."""
+    info = parse_muct_name(face_name)
+    if info is None:
+        raise InputError(f"records: {face_name!r} is not a MUCT face name (iSSSLC-GX)", param="records")
+    return info
+
+
 def fit_params(records: Sequence) -> list[FitParams]:
     """The consistency rows of the successful records (names parsed)."""
     out = []
     for r in records:
         if not r.ok or r.shape is None:
             continue
-        n = parse_muct_name(r.face_name)
+        n = _parts(r.face_name)
         out.append(FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored,
                              float(r.yaw), float(r.pitch), float(r.roll), r.shape, r.animation))
     return out
@@ -151,7 +161,7 @@ def _per_face(records, variant):
 
 def _targets(summary: dict, records) -> dict:
     """Each target of the issue: the figure, the bound, met or not (None: not measurable here)."""
-    out = {}
+    out: dict[str, Any] = {}
     v = summary["variants"].get(DEFAULT_VARIANT)
     if v is None:
         return out
@@ -220,7 +230,7 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
 
     variants = list(config.variants)
     block = _block(records, variants)
-    names = {r.face_name: parse_muct_name(r.face_name) for r in records}
+    names = {r.face_name: _parts(r.face_name) for r in records}
     frontal_names = {n for n, i in names.items() if i.camera == "a" and not i.mirrored}
     cameras = {}
     for c in MUCT_CAMERAS:

@@ -38,9 +38,10 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -97,7 +98,7 @@ class StudyConfig:
 
     def options(self) -> dict:
         """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks`."""
-        kw = {"method": self.method}
+        kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
             kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor)
         return kw
@@ -105,9 +106,9 @@ class StudyConfig:
 
 def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[StudyConfig]:
     """The references, every prior over its λ_t sweep, then the continuations."""
-    sweeps = PRIOR_SWEEPS if sweeps is None else sweeps
+    chosen: Mapping[str, Sequence[float]] = PRIOR_SWEEPS if sweeps is None else sweeps
     out = [StudyConfig(m, m) for m in REFERENCES]
-    for prior, lams in sweeps.items():
+    for prior, lams in chosen.items():
         out += [StudyConfig(f"{prior} λ_t={lt:g}", "DLT-S-lambda", prior, float(lt)) for lt in lams]
     out += [StudyConfig(f"{prior} λ_t={lt:g}→{lf:g}", "DLT-S-lambda", prior, lt, lf) for prior, lt, lf in CONTINUATIONS]
     return out
@@ -286,7 +287,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()
     args = (model, subject_step, trials, seed, muct_path, frontal)
-    rows: list[dict | None] = [None] * len(configs)
+    rows: list[Any] = [None] * len(configs)  # a dict per configuration, filled below
     if jobs == 1:
         from threadpoolctl import threadpool_limits
 

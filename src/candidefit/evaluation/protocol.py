@@ -53,6 +53,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -230,11 +231,11 @@ class EvaluationConfig:
         if not self.variants:
             raise InputError("variants: give at least one variant", param="variants")
         names = []
-        for v in self.variants:
+        for variant in self.variants:
             try:
-                names.append(get_method(v).name)
+                names.append(get_method(variant).name)
             except InputError:
-                raise InputError(f"variants: unknown variant {v!r}; choose from {', '.join(VARIANTS)}",
+                raise InputError(f"variants: unknown variant {variant!r}; choose from {', '.join(VARIANTS)}",
                                  param="variants") from None
         images = self.images
         if self.data == "real":
@@ -398,7 +399,7 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
     d_a = max_displacement(model.A, model.n_vertices) if synthetic else None
     out = []
     for c in configs:
-        base = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
+        base: dict[str, Any] = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
                     lambda_c=c.lambda_c, noise_px=c.noise_px)
         landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
         kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
@@ -616,6 +617,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
             warn(msg)
 
     muct_info = None
+    tasks: list[tuple]
     if config.data == "synthetic":
         tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
@@ -828,5 +830,5 @@ def _comparison(records, config, main, noise) -> dict:
         }
     if config.data == "synthetic":
         vm = {v: s.get("vertex_mse") for v, s in main.items() if s.get("vertex_mse") is not None}
-        out["lowest_vertex_mse"] = min(vm, key=vm.get) if vm else None
+        out["lowest_vertex_mse"] = min(vm, key=lambda v: vm[v]) if vm else None
     return out

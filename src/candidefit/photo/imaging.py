@@ -11,9 +11,10 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
@@ -135,7 +136,7 @@ def c_stderr_silenced() -> Iterator[None]:
         os.close(saved)
 
 
-def image_header_size(data: bytes) -> tuple[int, int] | None:
+def image_header_size(data: bytes) -> tuple[float, int] | None:
     """``(width, height)`` of an encoded image from its header alone (Pillow), before decoding.
 
     Returns None when Pillow is missing or does not know the format (OpenCV may still
@@ -483,7 +484,8 @@ def iter_video_frames(path: str | Path) -> VideoFrames:
         raise
 
 
-def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack) -> Iterator[tuple[int, float, np.ndarray]]:
+def _frames(cv2, cap, path: Path, first: np.ndarray,
+            stack: ExitStack) -> Generator[tuple[int, float, np.ndarray], None, None]:
     fps = cap.get(cv2.CAP_PROP_FPS)
     declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
     index, frame = 0, first
@@ -570,7 +572,7 @@ class VideoOverlayWriter:
         self.frames_written = 0
         self._stack: ExitStack | None = None
         self._tmp: Path | None = None
-        self._writer = None
+        self._writer: Any = None  # cv2.VideoWriter once the first frame is written
 
     def __enter__(self) -> VideoOverlayWriter:
         self._open_tmp()
@@ -621,7 +623,7 @@ class VideoOverlayWriter:
             raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
                              "written (disk full?); no video file made", path=self.path)
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         if self._writer is not None:
             with c_stderr_silenced():
                 self._writer.release()

@@ -11,7 +11,7 @@ the running workers terminated at once; a worker that dies is one :class:`Candid
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -45,7 +45,7 @@ def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters:
 
 
 def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
-                   initargs: tuple = (), what: str = "an evaluation") -> Iterator:
+                   initargs: tuple = (), what: str = "an evaluation") -> Generator:
     """Yield ``fn(task)`` of every task, computed by ``jobs`` worker processes, as they finish.
 
     If the caller stops early (Ctrl-C's ``KeyboardInterrupt``, an error; close the generator,
