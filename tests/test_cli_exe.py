@@ -30,13 +30,23 @@ pytestmark = pytest.mark.skipif(not _has_entry_point(), reason="candidefit is no
 
 
 def test_the_executable_is_installed_and_runs_this_checkout():
-    """The script beside the interpreter exists and imports the package from this source tree."""
+    """The script beside the interpreter exists and imports the package these tests import: this
+    source tree (an editable install), or a copy of it file for file (``pip install .``, as CI's
+    core-only environment is installed)."""
+    import candidefit
+
     assert EXE.is_file() and os.access(EXE, os.X_OK), EXE
     shebang = EXE.read_text().splitlines()[0]
     assert shebang.startswith("#!") and Path(shebang[2:].strip()).parent == EXE.parent, shebang
     where = subprocess.run([shebang[2:].strip(), "-c", "import candidefit; print(candidefit.__file__)"],
                            capture_output=True, text=True, timeout=60)
-    assert Path(where.stdout.strip()).resolve() == Path(__file__).resolve().parents[1] / "src/candidefit/__init__.py"
+    package = Path(candidefit.__file__).resolve().parent
+    assert Path(where.stdout.strip()).resolve() == package / "__init__.py"
+    source = Path(__file__).resolve().parents[1] / "src" / "candidefit"
+    if package != source:  # installed as a copy: the same modules, byte for byte
+        mine = {p.relative_to(source): p.read_bytes() for p in source.rglob("*.py")}
+        installed = {p.relative_to(package): p.read_bytes() for p in package.rglob("*.py")}
+        assert installed == mine
 
 
 def run(*args, timeout: float = 120, cwd=None) -> subprocess.CompletedProcess:
