@@ -19,6 +19,10 @@ __all__ = [
     "silhouette_points",
 ]
 
+#: What :func:`_contour_candidates` precomputes once per setup (:attr:`FitSetup.contour_candidates`):
+#: ``(idx, ov, E, allowed, v_bar_o, basis_o)``, see :func:`projected_outline`.
+ContourCandidates = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 # ------------------------------------------------------------------------------------------
 # Correspondences: model points X_k = (1 − t_k)·v[i0_k] + t_k·v[i1_k]
 # ------------------------------------------------------------------------------------------
@@ -54,7 +58,7 @@ def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
 
 
 def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: np.ndarray, vertex_indices: np.ndarray,
-                        contour: np.ndarray):
+                        contour: np.ndarray) -> ContourCandidates:
     """Static part of the dynamic contour: the outline vertices, the edges in their numbering,
     and which edges each contour point may slide on (those on its side of the face; the chin
     point, near x = 0, may use all)."""

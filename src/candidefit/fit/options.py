@@ -233,13 +233,7 @@ class FitOptions:
                                  param="focal_length")
         pp = self.principal_point
         if pp is not None:
-            try:
-                pp = tuple(_real_option(v, "principal_point") for v in pp)
-            except TypeError:
-                pp = ()
-            if len(pp) != 2:
-                raise InputError(f"principal_point must be two numbers (x, y) in pixels, got {self.principal_point!r}",
-                                 param="principal_point")
+            pp = _point_option(pp, "principal_point")
         for name, hi in (("max_iterations", MAX_ITERATIONS_MAX), ("sweeps", SWEEPS_MAX)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= hi):
@@ -273,6 +267,17 @@ class FitOptions:
                        max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
                        camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
                        prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor)
+
+
+def _point_option(value, name: str) -> tuple[float, float]:
+    """``value`` as two finite floats ``(x, y)``, else InputError naming ``name``."""
+    try:
+        xy = tuple(_real_option(v, name) for v in value)
+    except TypeError:
+        xy = ()
+    if len(xy) != 2:
+        raise InputError(f"{name} must be two numbers (x, y) in pixels, got {value!r}", param=name)
+    return xy[0], xy[1]
 
 
 def _real_option(value, name: str) -> float:

@@ -114,8 +114,8 @@ class TopologyPrior:
         Neutral triangle edges.
     de1, de2 : ndarray (K, T, 3)
         Change of the edges per unit of each parameter.
-    area_bar : ndarray (T,)
-        Neutral triangle areas.
+    area_bar : ndarray (T,), optional
+        Neutral triangle areas (:meth:`from_basis` sets them); None weights every triangle alike.
     """
 
     triangles: np.ndarray
@@ -139,7 +139,7 @@ class TopologyPrior:
     def term(self, name: str, **params) -> PriorTerm:
         """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
         recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
-        return _build_prior(name, self.n_bar, self.area_bar, params)
+        return _build_prior(name, self.n_bar, self._areas, params)
 
     def edges(self, p: np.ndarray):
         """Edges of the deformed triangles for parameters ``p`` (K,)."""
@@ -173,8 +173,13 @@ class TopologyPrior:
         return self._normals.linearise(e1, e2, np.arange(len(self.triangles)), de12_t)
 
     @property
+    def _areas(self) -> np.ndarray:
+        """:attr:`area_bar`, or unit areas (every triangle weighted alike) when it is None."""
+        return self.area_bar if self.area_bar is not None else np.ones(len(self.n_bar))
+
+    @property
     def _normals(self) -> NormalsPrior:
-        return NormalsPrior(self.n_bar, self.area_bar if self.area_bar is not None else np.ones(len(self.n_bar)))
+        return NormalsPrior(self.n_bar, self._areas)
 
 
 # ------------------------------------------------------------------------------------------

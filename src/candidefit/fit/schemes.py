@@ -19,11 +19,13 @@ means the subject's right, so the subject's right eye (points 36-41) has negativ
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
 from candidefit.model.candide import fingerprint_of
@@ -48,7 +50,7 @@ __all__ = [
 # Schemes
 # ------------------------------------------------------------------------------------------
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class LandmarkScheme:
     """Which feature points of a landmark file correspond to which CANDIDE-3 vertices.
 
@@ -73,33 +75,57 @@ class LandmarkScheme:
     n_points: int
     point_indices: np.ndarray
     vertex_indices: np.ndarray
-    contour: np.ndarray | None = None
-    point_names: tuple[str, ...] | None = None
+    contour: np.ndarray
+    point_names: tuple[str, ...] | None
 
-    def __post_init__(self):
-        p = np.array(self.point_indices, dtype=np.int64).reshape(-1)
-        v = np.array(self.vertex_indices, dtype=np.int64).reshape(-1)
-        c = (np.zeros(p.shape, dtype=bool) if self.contour is None
-             else np.array(self.contour, dtype=bool).reshape(-1))
+    def __init__(self, name: str, n_points: int, point_indices: ArrayLike, vertex_indices: ArrayLike,
+                 contour: ArrayLike | None = None, point_names: Iterable[str] | None = None) -> None:
+        """Check and store the pairs (as read-only arrays).
+
+        Parameters
+        ----------
+        name : str
+            :attr:`name`.
+        n_points : int
+            :attr:`n_points`, positive.
+        point_indices, vertex_indices : array_like of int, shape (P,)
+            :attr:`point_indices` (unique, in ``0..n_points-1``) and :attr:`vertex_indices`
+            (non-negative).
+        contour : array_like of bool, shape (P,), optional
+            :attr:`contour`; default: no contour point.
+        point_names : iterable of str, optional
+            :attr:`point_names`, ``n_points`` of them.
+
+        Raises
+        ------
+        ValueError
+            Naming the scheme: lengths differ, ``n_points`` not positive, a point index out of
+            range or listed twice, a negative vertex index, or a wrong number of point names.
+        """
+        p = np.array(point_indices, dtype=np.int64).reshape(-1)
+        v = np.array(vertex_indices, dtype=np.int64).reshape(-1)
+        c = (np.zeros(p.shape, dtype=bool) if contour is None
+             else np.array(contour, dtype=bool).reshape(-1))
         if not (p.shape == v.shape == c.shape):
-            raise ValueError(f"scheme {self.name!r}: point_indices, vertex_indices and contour "
+            raise ValueError(f"scheme {name!r}: point_indices, vertex_indices and contour "
                              f"differ in length ({p.size}, {v.size}, {c.size})")
-        n = int(self.n_points)
+        n = int(n_points)
         if n <= 0:
-            raise ValueError(f"scheme {self.name!r}: n_points must be positive, got {n}")
+            raise ValueError(f"scheme {name!r}: n_points must be positive, got {n}")
         if p.size and (p.min() < 0 or p.max() >= n):
-            raise ValueError(f"scheme {self.name!r}: point index out of range 0..{n - 1}")
+            raise ValueError(f"scheme {name!r}: point index out of range 0..{n - 1}")
         if np.unique(p).size != p.size:
-            raise ValueError(f"scheme {self.name!r}: a feature point is listed twice")
+            raise ValueError(f"scheme {name!r}: a feature point is listed twice")
         if v.size and v.min() < 0:
-            raise ValueError(f"scheme {self.name!r}: negative vertex index")
-        names = self.point_names
-        if names is not None:
-            names = tuple(str(x) for x in names)
+            raise ValueError(f"scheme {name!r}: negative vertex index")
+        names = None
+        if point_names is not None:
+            names = tuple(str(x) for x in point_names)
             if len(names) != n:
-                raise ValueError(f"scheme {self.name!r}: {len(names)} point names for {n} points")
+                raise ValueError(f"scheme {name!r}: {len(names)} point names for {n} points")
         for arr in (p, v, c):
             arr.setflags(write=False)
+        object.__setattr__(self, "name", name)
         object.__setattr__(self, "n_points", n)
         object.__setattr__(self, "point_indices", p)
         object.__setattr__(self, "vertex_indices", v)
@@ -428,6 +454,20 @@ _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f", ""}
 
 
+def _scheme_header(cells: list[str], path: Path, lineno: int) -> tuple[list[str], int, int, int | None]:
+    """The lower-cased header of a scheme CSV file and the columns of its point, vertex and
+    (optional) contour cells; InputError naming the file and line if either of the first two
+    is missing."""
+    header = [c.lower() for c in cells]
+    pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
+    vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
+    cc = header.index("contour") if "contour" in header else None
+    if pc is None or vc is None:
+        raise InputError("scheme CSV header must name the columns 'point,vertex' "
+                         f"(optionally ',contour'), found {_show(','.join(cells))}", path, lineno)
+    return header, pc, vc, cc
+
+
 def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
     """Read a scheme from a CSV file with header ``point,vertex[,contour]``.
 
@@ -464,19 +504,17 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         model = load_model()
     n_vertices = model.n_vertices
     used = set(np.asarray(model.used_vertices).tolist())
-    header = None
-    points, vertices, contour, seen = [], [], [], {}
-    for lineno, row in _csv_rows(text, path):
+    rows = iter(_csv_rows(text, path))
+    first = next(rows, None)
+    if first is None:
+        raise InputError("empty scheme file", path)
+    header, pc, vc, cc = _scheme_header([c.strip() for c in first[1]], path, first[0])
+    points: list[int] = []
+    vertices: list[int] = []
+    contour: list[bool] = []
+    seen: dict[int, int] = {}  # point -> the line it is on
+    for lineno, row in rows:
         cells = [c.strip() for c in row]
-        if header is None:
-            header = [c.lower() for c in cells]
-            pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
-            vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
-            cc = header.index("contour") if "contour" in header else None
-            if pc is None or vc is None:
-                raise InputError("scheme CSV header must name the columns 'point,vertex' "
-                                 f"(optionally ',contour'), found {_show(','.join(cells))}", path, lineno)
-            continue
         if len(cells) != len(header):
             raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
                              path, lineno)
@@ -501,8 +539,6 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         points.append(p)
         vertices.append(v)
         contour.append(c)
-    if header is None:
-        raise InputError("empty scheme file", path)
     if not points:
         raise InputError("scheme file has a header but no pairs", path)
     if n_points is None:

@@ -3,11 +3,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from candidefit.fit.contour import _contour_candidates
+from candidefit.fit.contour import ContourCandidates, _contour_candidates
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
@@ -41,6 +41,18 @@ class FitSetup:
         All estimated parameter indices.
     point_indices, vertex_indices, contour : ndarray
         The scheme's pairs after the contour treatment.
+    contour_mode : str
+        The options' contour treatment.
+    outline_edges : ndarray (E, 2)
+        The model's jaw-line outline edges.
+    block_local : tuple of ndarray
+        :attr:`blocks` as positions in :attr:`free`.
+    spans_3d : bool
+        Whether the paired vertices span 3D.
+    free_triangles, contour_candidates, free_basis, free_de12_t
+        Keyword-only: the triangles the free parameters move, the dynamic contour's
+        precomputation (:data:`~candidefit.fit.contour.ContourCandidates`), ``basis[:, :, free]``
+        and the edge changes per free parameter of the moved triangles, (T_f, 6, F).
     """
 
     model: CandideModel
@@ -58,11 +70,11 @@ class FitSetup:
     contour_mode: str
     outline_edges: np.ndarray
     block_local: tuple[np.ndarray, ...] = ()
-    free_triangles: np.ndarray | None = None
-    contour_candidates: tuple | None = None
-    free_basis: np.ndarray | None = None
+    free_triangles: np.ndarray = field(kw_only=True)
+    contour_candidates: ContourCandidates = field(kw_only=True)
+    free_basis: np.ndarray = field(kw_only=True)
     spans_3d: bool = True
-    free_de12_t: np.ndarray | None = None
+    free_de12_t: np.ndarray = field(kw_only=True)
 
     @property
     def n_shape(self) -> int:
@@ -109,18 +121,19 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     est_a = np.array(an.estimable, dtype=np.int64) + ks
     if fix_shape:
         est_s = est_s[:0]
+    candidates: list[np.ndarray]  # the blocks before the empty ones are dropped
     if method.joint:
         # Ahlberg: everything jointly, then the action parameters with the shape fixed
-        blocks = [np.concatenate([est_s, est_a]), est_a]
+        candidates = [np.concatenate([est_s, est_a]), est_a]
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
     elif method.subsets:
-        blocks = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
+        candidates = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
     else:
-        blocks = [np.concatenate([est_s, est_a])]
+        candidates = [np.concatenate([est_s, est_a])]
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
-    blocks = tuple(b.astype(np.int64) for b in blocks if b.size)
+    blocks = tuple(b.astype(np.int64) for b in candidates if b.size)
     free = np.unique(np.concatenate(blocks)) if blocks else np.zeros(0, dtype=np.int64)
     basis_mat = np.hstack([model.S, model.A])
     basis = basis_mat.reshape(model.n_vertices, 3, -1)

@@ -149,9 +149,10 @@ class _Solver:
         p_free = self.p[self.setup.free]
         self.X[rows] = vh + self.B_free[rows] @ p_free + self.fixed_offset(i0, i1, t)
 
-    def fixed_offset(self, i0, i1, t) -> np.ndarray:
+    def fixed_offset(self, i0, i1, t) -> np.ndarray | float:
         """Displacement of correspondence points by the parameters that are not estimated
-        (held at their start values, e.g. a fixed shape)."""
+        (held at their start values, e.g. a fixed shape): an (n, 3) array, or 0.0 when every
+        parameter is estimated or held at zero."""
         if not self.has_fixed:
             return 0.0
         pf = self.p_fixed

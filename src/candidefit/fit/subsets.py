@@ -120,14 +120,11 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
     G.add_nodes_from(range(k))
     iu, ju = np.nonzero(np.triu(np.abs(C) >= lambda_c, 1))
     G.add_edges_from(zip(iu.tolist(), ju.tolist(), strict=True))
-    best = None
-    for strategy in _STRATEGIES:
-        col = nx.greedy_color(G, strategy=strategy)
-        n_col = max(col.values()) + 1
-        if best is None or n_col < best[0]:
-            best = (n_col, col)
+    # the colouring with the fewest colours (the first such strategy's on a tie)
+    colourings: list[dict[int, int]] = [nx.greedy_color(G, strategy=s) for s in _STRATEGIES]
+    best = min(colourings, key=lambda col: max(col.values()) + 1)
     groups: dict[int, list[int]] = {}
-    for node, c in best[1].items():
+    for node, c in best.items():
         groups.setdefault(c, []).append(node)
     return sorted((sorted(g) for g in groups.values()), key=lambda g: g[0])
 

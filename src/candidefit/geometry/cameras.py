@@ -595,7 +595,7 @@ class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
                   focal_range: tuple[float, float] | None = None) -> PinholeCamera:
         """Camera for a ``width`` x ``height`` image with the principal point at its centre,
         ``((width - 1) / 2, (height - 1) / 2)`` (0-based pixel-centre coordinates)."""
-        return cls(rvec, t, focal_length, _image_centre((width, height)), estimate_focal, focal_range)
+        return cls(rvec, t, focal_length, np.array(_image_centre((width, height))), estimate_focal, focal_range)
 
     @property
     def K(self) -> np.ndarray:

@@ -321,12 +321,13 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         f0_range = math.sqrt(focal_range[0] * focal_range[1])
     else:
         f0_range = None
-    if f0 is not None or starts or f0_range is not None:
-        f_start = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
+    # the focal length of the weak-perspective start: the known one, the DLT's, or the range's
+    f_weak = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
+    if f_weak is not None:
         weak = estimate_weak_perspective(X, x, w)
-        tz = f_start / weak.scale
+        tz = f_weak / weak.scale
         t_xy = (weak.t - c) / weak.scale
-        starts.append(PinholeCamera(weak.rvec, [t_xy[0], t_xy[1], tz], f_start, c,
+        starts.append(PinholeCamera(weak.rvec, np.array([t_xy[0], t_xy[1], tz]), f_weak, c,
                                     estimate_focal, focal_range))
     if initial is not None:
         starts.append(PinholeCamera(initial.rvec, initial.t, initial.focal_length, c,
