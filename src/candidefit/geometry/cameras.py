@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 import scipy.linalg
@@ -233,11 +233,20 @@ class Camera(Protocol):
     def degeneracy(self, X: Any, image_size: Any = None) -> list[str]: ...  # why implausible
 
 
+class _GaussNewtonCamera(Camera, Protocol):
+    """A camera with :class:`_GaussNewtonStep` mixed in (the self type of its methods)."""
+
+    _CAMERA_STEPS: ClassVar[int]
+
+
+_CameraT = TypeVar("_CameraT", bound=_GaussNewtonCamera)
+
+
 class _CameraBase:
     """What the cameras share: :meth:`residuals`, the default :meth:`pose_camera` (none) and
     :meth:`from_dict` by the class's own constructor arguments."""
 
-    def residuals(self, X: Any, x: Any) -> np.ndarray:
+    def residuals(self: Camera, X: Any, x: Any) -> np.ndarray:
         """Reprojection residuals ``project(X) - x`` (the landmark term of Eq. 10), flattened.
 
         Parameters
@@ -252,7 +261,7 @@ class _CameraBase:
         ndarray, shape (2 N,)
             ``[u_1 - x_1, v_1 - y_1, u_2 - x_2, ...]`` (row-major, as :meth:`linearize`).
         """
-        return (self.project(X) - np.asarray(x, dtype=float)).ravel()  # type: ignore[attr-defined]
+        return (self.project(X) - np.asarray(x, dtype=float)).ravel()
 
     def pose_camera(self) -> PinholeCamera | None:
         """The calibrated camera whose pose is the head pose: None (only a pinhole camera is one).
@@ -269,9 +278,9 @@ class _GaussNewtonStep:
     parametrisation: weak perspective and pinhole)."""
 
     #: Damped Gauss-Newton steps of one camera step.
-    _CAMERA_STEPS = 5
+    _CAMERA_STEPS: ClassVar[int] = 5
 
-    def reestimated(self, X: Any, x: Any) -> Self:
+    def reestimated(self: _CameraT, X: Any, x: Any) -> _CameraT:
         """The camera step of the paper's alternation: minimises the landmark term of Eq. 10
         over the camera parameters for fixed model points, by up to 5 damped Gauss-Newton
         (Levenberg-Marquardt) steps from this camera within :meth:`bounds`.
@@ -296,12 +305,12 @@ class _GaussNewtonStep:
         cam = self
         mu = 1e-3
         for _ in range(self._CAMERA_STEPS):
-            r = (cam.project(X) - x).ravel()  # type: ignore[attr-defined]
-            J = cam.jacobian_params(X).reshape(r.size, -1)  # type: ignore[attr-defined]
+            r = (cam.project(X) - x).ravel()
+            J = cam.jacobian_params(X).reshape(r.size, -1)
             H, g = J.T @ J, J.T @ r
             step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
             try:
-                new = cam.stepped(step)  # type: ignore[attr-defined]
+                new = cam.stepped(step)
             except InputError:
                 break
             d = new.project(X) - x
@@ -384,7 +393,7 @@ class WeakPerspectiveCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     @classmethod
     def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
                  focal_length: float | None = None, principal_point: Any = None,
-                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> WeakPerspectiveCamera:
         """Closed-form camera from correspondences (H&Z Algorithm 7.2, nearest scaled rotation):
         :func:`~candidefit.geometry.estimation.estimate_weak_perspective`.
 
@@ -410,7 +419,7 @@ class WeakPerspectiveCamera(_CameraBase, _GaussNewtonStep, _Rotated):
         """
         from candidefit.geometry.estimation import estimate_weak_perspective
 
-        return estimate_weak_perspective(X, x, weights)  # type: ignore[return-value]
+        return estimate_weak_perspective(X, x, weights)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound of each parameter: the scale must exceed 0 (open bound).
@@ -632,7 +641,7 @@ class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
     @classmethod
     def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
                  focal_length: float | None = None, principal_point: Any = None,
-                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
+                 focal_range: tuple[float, float] | None = None, validate: bool = True) -> PinholeCamera:
         """Pose (and focal length) minimising the reprojection error:
         :func:`~candidefit.geometry.estimation.estimate_pinhole`.
 
@@ -675,7 +684,7 @@ class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
                 raise InputError("the pinhole camera needs image_size (whose centre is the principal point) "
                                  "or principal_point", param="image_size")
             principal_point = _image_centre(image_size)
-        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights,  # type: ignore[return-value]
+        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights,
                                 focal_range=focal_range if focal_length is None else None)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
