@@ -17,7 +17,7 @@ from candidefit.errors import InputError
 def test_numpy_warnings_then_an_error_give_exactly_one_line(monkeypatch, capsys):
     def load_model(path=None):
         np.log(np.zeros(1))                                  # RuntimeWarning: divide by zero
-        warnings.warn("a library's opinion", UserWarning)
+        warnings.warn("a library's opinion", UserWarning, stacklevel=2)
         raise InputError("broken model", "m.wfm", 3)
 
     monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)
@@ -32,7 +32,7 @@ def test_numpy_warnings_then_an_error_give_exactly_one_line(monkeypatch, capsys)
 
 def test_explicit_python_warning_options_are_respected(monkeypatch, capsys):
     def load_model(path=None):
-        warnings.warn("shown on request", UserWarning)
+        warnings.warn("shown on request", UserWarning, stacklevel=2)
         raise InputError("x")
 
     monkeypatch.setattr(candidefit.model.lookup, "load_model", load_model)

@@ -39,7 +39,8 @@ def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
         return res
 
     monkeypatch.setattr(candidefit.photo.pipeline, "fit_image", fit)
-    monkeypatch.setattr(FitResult, "finite", property(lambda self: id(self) not in bad_ids and real_finite.__get__(self, FitResult)))
+    monkeypatch.setattr(FitResult, "finite",
+                        property(lambda self: id(self) not in bad_ids and real_finite.__get__(self, FitResult)))
 
 
 def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, capsys):

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 cv2 = pytest.importorskip("cv2")
 
 from candidefit.errors import InputError  # noqa: E402
-from candidefit.photo.imaging import (
+from candidefit.photo.imaging import (  # noqa: E402
     VideoOverlayWriter,
     draw_overlay,
     iter_video_frames,
@@ -200,7 +200,8 @@ def test_draw_overlay_grey_input_and_errors():
     with pytest.raises(InputError):
         draw_overlay(grey, np.array([[np.nan, 5.0], [1.0, 1.0]]), np.array([[0, 1]]))
     with pytest.raises(InputError):
-        draw_overlay(grey, np.zeros((2, 2)), np.array([[0, 1]]), landmarks=np.zeros((3, 2)), projected_landmarks=np.zeros((2, 2)))
+        draw_overlay(grey, np.zeros((2, 2)), np.array([[0, 1]]), landmarks=np.zeros((3, 2)),
+                     projected_landmarks=np.zeros((2, 2)))
 
 
 # --------------------------------------------------------------------------- video

@@ -60,7 +60,7 @@ def test_ibug68_vertices_used_and_in_range(model):
 
 def test_ibug68_left_right_symmetry(model):
     s, V = ibug68(), model.vertices
-    x = {p: V[v, 0] for p, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist())}
+    x = {p: V[v, 0] for p, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist(), strict=True)}
     assert x[36] < 0 < x[45]  # outer eye corners: subject's right eye has negative model x
     assert x[39] < 0 < x[42] and x[48] < 0 < x[54] and x[17] < 0 < x[26] and x[0] < 0 < x[16]
     # every pair of mirror points maps to a mirror pair of vertices (CANDIDE-3 is symmetric)
@@ -99,7 +99,7 @@ def test_ibug49():
     assert s.n_points == 49 and len(s) == 39 and not s.contour.any()
     assert len(IBUG49_FROM_IBUG68) == 49 and 60 not in IBUG49_FROM_IBUG68 and 64 not in IBUG49_FROM_IBUG68
     full = ibug68()
-    for p49, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist()):
+    for p49, v in zip(s.point_indices.tolist(), s.vertex_indices.tolist(), strict=True):
         assert full.vertex_of(IBUG49_FROM_IBUG68[p49]) == v
     assert s.point_names[0] == IBUG68_NAMES[17]
     lm68 = np.arange(68 * 2, dtype=float).reshape(68, 2)

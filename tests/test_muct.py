@@ -57,7 +57,7 @@ def test_muct68_table_is_mirror_symmetric(model):
     """The mirror partner of each pair's point is paired with the vertex at the mirrored position."""
     s = muct68()
     v = model.vertices
-    for p, vi in zip(s.point_indices.tolist(), s.vertex_indices.tolist()):
+    for p, vi in zip(s.point_indices.tolist(), s.vertex_indices.tolist(), strict=True):
         q = MUCT68_MIRROR[p]
         wq = s.vertex_of(q)
         assert wq is not None, f"point {p} is paired, its mirror {q} is not"

@@ -19,7 +19,7 @@ from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noq
 from candidefit.io.mesh import read_mesh  # noqa: E402
 from candidefit.photo.detect import box_iou, landmarks_box  # noqa: E402
 from candidefit.photo.imaging import VideoOverlayWriter, read_image  # noqa: E402
-from candidefit.photo.pipeline import (
+from candidefit.photo.pipeline import (  # noqa: E402
     ExponentialSmoother,
     check_output_dir,
     fit_image,
@@ -109,7 +109,7 @@ def test_write_outputs_files_and_json(tmp_path, detected_fits, model, shared_dir
     assert on_disk == json.loads(json.dumps(d))
     assert on_disk["image_size"] == [817, 1024] and on_disk["n_detected"] == 2
     assert len(on_disk["faces"]) == 2
-    for face, ff in zip(on_disk["faces"], fit.faces):
+    for face, ff in zip(on_disk["faces"], fit.faces, strict=True):
         assert len(face["box"]) == 4 and face["confidence"] > 0
         assert set(face["timing"]) == {"detection", "landmarks", "fit"} and face["timing"]["fit"] > 0
         n_used = len(face["landmark_indices"])
@@ -156,7 +156,8 @@ def test_fit_image_landmarks_without_image(shared_dir, model, tmp_path):
     assert fit.image is None and fit.source is None and len(fit.faces) == 1
     d = write_outputs(fit, tmp_path, model=model)
     assert d["outputs"]["overlay"] is None
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["landmarks.json", "landmarks_face0.obj", "landmarks_face0.ply"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["landmarks.json", "landmarks_face0.obj",
+                                                          "landmarks_face0.ply"]
 
 
 def test_fit_image_bad_input(tmp_path, model, shared_dir):
@@ -236,7 +237,8 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     assert [int(r["frame"]) for r in rows] == list(range(5))
     t = [float(r["time_s"]) for r in rows]
     np.testing.assert_allclose(t, np.arange(5) / 10.0, atol=1e-3)
-    shapes = np.array([[float(r[f"shape:{n}"]) for n in model.shape_unit_names] for r in rows if r["shape_fixed"] == "True" and r["face_found"] == "True"])
+    shapes = np.array([[float(r[f"shape:{n}"]) for n in model.shape_unit_names]
+                       for r in rows if r["shape_fixed"] == "True" and r["face_found"] == "True"])
     np.testing.assert_allclose(shapes, np.broadcast_to(res.shape, shapes.shape))
     # the face moves 4 px right per frame: the fitted box follows
     x0 = np.array([float(r["box_x0"]) for r in rows if r["face_found"] == "True"])

@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import warnings
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -258,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 @contextmanager
-def _sigint_noted():
+def _sigint_noted() -> Iterator[Callable[[], bool]]:
     """Ctrl-C raises KeyboardInterrupt as usual, and is also noted: an interrupt can surface as
     another exception (an interrupted import of a C extension is an ``ImportError``), which is
     then reported as the interruption it was. Yields ``interrupted()`` -> bool."""

@@ -624,6 +624,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     elif config.data == "muct":
         tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
     else:
+        assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
         tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
     results: dict[int, list[FitRecord]] = {}
@@ -694,7 +695,7 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
     d = {
         "faces": len(recs),
         "failed": len(recs) - len(ok),
-        "errors": sorted({r.error for r in recs if not r.ok}),
+        "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
         "mse_px2": _mean(mse),
         "mse_px2_median": _median(mse),
         "e_flip_mean": _mean(flips),

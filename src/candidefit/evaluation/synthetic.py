@@ -341,7 +341,9 @@ class SyntheticGenerator:
             from candidefit.fit.setup import prepare
 
             setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
-            idx = setup.contour_candidates[0]
+            candidates = setup.contour_candidates
+            assert candidates is not None  # prepare sets them for contour="dynamic"
+            idx = candidates[0]
             if idx.size:
                 self._contour = (setup, setup.point_indices[idx])
 

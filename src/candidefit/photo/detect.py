@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -340,7 +340,10 @@ class DlibDetector:
 
     def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0):
         if upsample is not None:
-            levels = (upsample,) if np.isscalar(upsample) else tuple(upsample)
+            # whatever a caller passed is checked below, so the items are Any until then; not a
+            # scalar means a sequence (np.isscalar narrows only its True branch)
+            levels: tuple[Any, ...] = (
+                (upsample,) if np.isscalar(upsample) else tuple(cast(Sequence[int], upsample)))
             if not levels or any(not float(u).is_integer() or not 0 <= int(u) <= 4 for u in levels):
                 raise InputError(f"upsample must be an integer from 0 to 4 (or a list of them), got {upsample!r}",
                                  param="upsample")

@@ -570,23 +570,25 @@ class VideoOverlayWriter:
         self.atomic = bool(atomic)
         self.frame_size: tuple[int, int] | None = None  # (width, height)
         self.frames_written = 0
-        self._stack: ExitStack | None = None
-        self._tmp: Path | None = None
+        # while open: the ExitStack that removes or moves the file, and the path being written
+        self._open: tuple[ExitStack, Path] | None = None
         self._writer: Any = None  # cv2.VideoWriter once the first frame is written
 
     def __enter__(self) -> VideoOverlayWriter:
         self._open_tmp()
         return self
 
-    def _open_tmp(self):
-        if self._stack is not None:
-            return
+    def _open_tmp(self) -> Path:
+        """The path being written (a temporary file beside ``path`` when atomic), opened once."""
+        if self._open is not None:
+            return self._open[1]
         stack = ExitStack()
         try:
-            self._tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
+            tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
         except OSError as exc:
             raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=self.path.parent) from None
-        self._stack = stack
+        self._open = (stack, tmp)
+        return tmp
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
@@ -597,16 +599,16 @@ class VideoOverlayWriter:
         elif frame.shape[2] == 4:
             frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
         size = (frame.shape[1], frame.shape[0])
-        self._open_tmp()
+        tmp = self._open_tmp()
         if self._writer is None:
-            with opencv_path(self._tmp) as name, c_stderr_silenced():
+            with opencv_path(tmp) as name, c_stderr_silenced():
                 writer = cv2.VideoWriter(name, cv2.VideoWriter_fourcc(*self.fourcc), self.fps, size)
             if not writer.isOpened():
                 writer.release()
                 raise InputError(f"OpenCV cannot write {self.path.suffix} video with codec {self.fourcc!r}",
                                  path=self.path)
             self._writer, self.frame_size = writer, size
-        elif size != self.frame_size:
+        elif self.frame_size is not None and size != self.frame_size:  # (set with the writer)
             raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
                              f"the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.path)
         self._writer.write(np.ascontiguousarray(frame))
@@ -617,8 +619,8 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _verify(self) -> None:
-        n = count_video_frames(self._tmp)
+    def _verify(self, tmp: Path) -> None:
+        n = count_video_frames(tmp)
         if n != self.frames_written:
             raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
                              "written (disk full?); no video file made", path=self.path)
@@ -628,16 +630,17 @@ class VideoOverlayWriter:
             with c_stderr_silenced():
                 self._writer.release()
             self._writer = None
-        stack, self._stack = self._stack, None
-        if stack is None:
+        opened, self._open = self._open, None
+        if opened is None:
             return False
+        stack, tmp = opened
         err = None
         if exc_type is None:
             if self.frames_written == 0:
                 err = InputError("no frames were written; no video file made", path=self.path)
             else:
                 try:
-                    self._verify()
+                    self._verify(tmp)
                 except InputError as e:
                     err = e
         if err is not None:

@@ -194,10 +194,16 @@ def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.
     return img, None
 
 
+def _float_box(box) -> tuple[float, float, float, float]:
+    """A box ``(x0, y0, x1, y1)`` as four floats."""
+    x0, y0, x1, y1 = box
+    return float(x0), float(y0), float(x1), float(y1)
+
+
 def _landmarks_box(landmarks: np.ndarray) -> tuple[float, float, float, float]:
     from candidefit.photo.detect import landmarks_box
 
-    return tuple(float(v) for v in landmarks_box(landmarks))
+    return _float_box(landmarks_box(landmarks))
 
 
 def fit_image(
@@ -269,7 +275,7 @@ def fit_image(
     model = model if model is not None else load_model()
     opts = _fit_options(options, fit_kwargs)
     fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
-    timing = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
+    timing: dict[str, float | None] = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
     if image is not None:
         img, source = _load_image(image, max_pixels)
         size = (int(img.shape[1]), int(img.shape[0]))
@@ -282,7 +288,8 @@ def fit_image(
             raise InputError(f"image_size must be positive, got {size[0]} x {size[1]}", param="image_size")
     timing["read"] = time.perf_counter() - t0
 
-    found: list[tuple[np.ndarray, str, tuple, float | None, str, dict]] = []
+    # per face: landmarks, their scheme, box (x0, y0, x1, y1), confidence, source, stage timing
+    found: list[tuple[np.ndarray, LandmarkScheme, tuple[float, float, float, float], float | None, str, dict]] = []
     if landmarks is not None:
         t = time.perf_counter()
         if isinstance(landmarks, (str, Path)):
@@ -319,14 +326,15 @@ def fit_image(
                           {"detection": det_timing.get("detection", timing["detection"]),
                            "landmarks": det_timing.get("landmarks")}))
     faces = []
+    fit_total = 0.0  # timing["fit"]
     for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
         t = time.perf_counter()
         res = fitters.fit_landmarks(lm, scheme=sch, options=opts, image_size=size,
                                     initial=initial if k == 0 else None, fixed_shape=fixed_shape)
         t_fit = time.perf_counter() - t
-        timing["fit"] += t_fit
-        faces.append(FaceFit(res, lm, sch.name, tuple(float(v) for v in box), conf,
-                             {**t_stage, "fit": t_fit}, src))
+        fit_total += t_fit
+        timing["fit"] = fit_total
+        faces.append(FaceFit(res, lm, sch.name, _float_box(box), conf, {**t_stage, "fit": t_fit}, src))
     timing["total"] = time.perf_counter() - t0
     return ImageFit(source, img, size, tuple(faces), n_detected, timing)
 

@@ -33,7 +33,7 @@ class _RaisingHandler:
     signal to another thread, e.g. a BLAS worker, and Python then runs the handler in the
     main thread all the same.)"""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.depth = 0
         self.pending: int | None = None
 
