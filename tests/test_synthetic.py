@@ -29,6 +29,19 @@ def scheme(model):
 
 
 @pytest.fixture(scope="module")
+def gen(model, scheme):
+    """One generator of the default configuration (jaw="silhouette") for the tests that draw
+    faces one at a time: generate_face would recompute the fold-free limits for each."""
+    return SyntheticGenerator(model, scheme)
+
+
+@pytest.fixture(scope="module")
+def gen_vertices(model, scheme):
+    """One generator of jaw="vertices" (else the default configuration)."""
+    return SyntheticGenerator(model, scheme, SyntheticConfig(jaw="vertices"))
+
+
+@pytest.fixture(scope="module")
 def faces(model, scheme):
     return generate_faces(model, scheme, 20, seed=7)
 
@@ -83,12 +96,12 @@ def test_fold_free_limits_cap_the_fragile_units(model):
             assert e_flip(model.deform(s, None), model.vertices, model.triangles) == 0
 
 
-def test_feature_points_are_projected_true_vertices(model, scheme, faces):
+def test_feature_points_are_projected_true_vertices(model, scheme, faces, gen_vertices):
     f = faces[0]
     idx = scheme.point_indices
     inner = ~scheme.contour  # the jaw points are on the silhouette (default), tested below
     np.testing.assert_allclose(f.clean_points[idx[inner]], f.camera.project(f.v_true[scheme.vertex_indices[inner]]))
-    g = generate_face(model, scheme, 123, SyntheticConfig(jaw="vertices"))
+    g = gen_vertices.face(123)
     np.testing.assert_allclose(g.clean_points[idx], g.camera.project(g.v_true[scheme.vertex_indices]))
     assert g.contour == "fixed" and f.contour == "dynamic"
     missing = np.setdiff1d(np.arange(scheme.n_points), idx)
@@ -134,7 +147,8 @@ def _segment_distance(q, a, b):
     return np.linalg.norm(q - (a + t[:, None] * ab), axis=1)
 
 
-def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertices(model, scheme):
+def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertices(model, scheme, gen,
+                                                                                   gen_vertices):
     """jaw="silhouette": every contour point is on an edge of the projected outline (the fit's
     own dynamic-contour outline), no nearer the face centre than its vertex, and the same
     face's other points and parameters are those of jaw="vertices"."""
@@ -145,8 +159,7 @@ def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertic
     setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
     moved = 0
     for seed in range(40):
-        f = generate_face(model, scheme, seed)
-        g = generate_face(model, scheme, seed, SyntheticConfig(jaw="vertices"))
+        f, g = gen.face(seed), gen_vertices.face(seed)
         np.testing.assert_array_equal(f.shape, g.shape)
         np.testing.assert_array_equal(f.noise_pattern, g.noise_pattern)
         p = np.concatenate([f.shape, f.animation])
@@ -165,11 +178,11 @@ def test_silhouette_jaw_points_lie_on_the_projected_outline_outside_their_vertic
     assert moved > 0  # some jaw points of turned faces leave their vertices
 
 
-def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, scheme):
+def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, scheme, gen):
     from candidefit.fit.fitting import fit_landmarks
 
     for seed in (0, 1, 3):
-        f = generate_face(model, scheme, seed)
+        f = gen.face(seed)
         r = fit_landmarks(f.landmarks_at(0.0), scheme, model, image_size=f.image_size, method="DLT",
                           contour=f.contour, tol=1e-12, max_iterations=200)
         assert r.mse_px2 < 1e-2  # the true model has 0; the fixed vertices would not fit
@@ -208,8 +221,8 @@ def test_faces_match_the_recorded_digest(model, case):
 
 @pytest.mark.parametrize("jaw", ["silhouette", "vertices"])
 def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
-    """Drawn one at a time (generate_face), in batches of 3 or all together, face i is the
-    same, bit for bit."""
+    """Drawn one at a time (a generator's face, and generate_face: a new generator each), in
+    batches of 3 or all together, face i is the same, bit for bit."""
     cfg = SyntheticConfig(jaw=jaw)
     seeds = face_seeds(3, 8)
     together = generate_faces(model, scheme, 8, seed=3, config=cfg)
@@ -217,8 +230,10 @@ def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
     gen.chunk_size = 3
     chunked = gen.faces(seeds)
     for i, (f, g) in enumerate(zip(together, chunked, strict=True)):
-        h = generate_face(model, scheme, seeds[i], cfg, index=i)
-        for other in (g, h):
+        single = [gen.face(seeds[i], index=i)]
+        if i in (0, 5):  # generate_face recomputes the generator's set-up: two faces suffice
+            single.append(generate_face(model, scheme, seeds[i], cfg, index=i))
+        for other in (g, *single):
             assert (other.index, other.resamples, other.active_units) == (i, f.resamples, f.active_units)
             assert (other.yaw, other.pitch, other.roll) == (f.yaw, f.pitch, f.roll)
             for name in ("shape", "animation", "v_true", "clean_points", "noise_pattern"):
@@ -232,13 +247,12 @@ def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
     np.testing.assert_array_equal(generate_face(model, scheme, rng, cfg).shape, first.shape)
 
 
-def test_the_fold_test_decides_as_e_flip(model, scheme, monkeypatch):
+def test_the_fold_test_decides_as_e_flip(model, gen, monkeypatch):
     """SyntheticGenerator's batched fold test (signs of c_k·n(T̄_k)) gives e_flip(v̂) == 0 for
     every mesh, folded or not, and hands the meshes with a triangle at the edge of turning
     (here: collapsed to a segment, c_k = 0) to e_flip itself."""
     import candidefit.evaluation.synthetic as synthetic
 
-    gen = SyntheticGenerator(model, scheme)
     n = model.n_vertices
     rng = np.random.default_rng(5)
     basis = np.hstack([model.S, model.A])

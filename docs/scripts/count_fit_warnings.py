@@ -20,16 +20,24 @@ from candidefit.fit.checks import rms_radius
 from candidefit.evaluation.protocol import EvaluationConfig, evaluate_face, fit_configs, real_faces
 from candidefit.fit import fit_landmarks
 from candidefit.fit.schemes import get_scheme
-from candidefit.evaluation.synthetic import face_seeds, generate_face
+from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
+
+_STATE: dict = {}
+
+
+def init_worker(syn_config) -> None:
+    """A worker's model, scheme and synthetic face generator (its set-up computed once)."""
+    model = load_model()
+    scheme = get_scheme("ibug68", model)
+    _STATE.update(model=model, scheme=scheme, generator=SyntheticGenerator(model, scheme, syn_config))
 
 
 def run_face(task):
     """Fit one face with every configuration; (method, group, face, codes, messages, ratio) per fit."""
     from threadpoolctl import threadpool_limits
 
-    kind, index, payload, configs, syn_config = task
-    model = load_model()
-    scheme = get_scheme("ibug68", model)
+    kind, index, payload, configs = task
+    model, scheme = _STATE["model"], _STATE["scheme"]
     out = []
 
     def fit(*args, **kwargs):
@@ -39,7 +47,7 @@ def run_face(task):
         return r
 
     with threadpool_limits(1):
-        face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
+        face = _STATE["generator"].face(payload, index) if kind == "synthetic" else payload
         evaluate_face(face, configs, model, scheme, index, fit=fit)
     return out
 
@@ -53,13 +61,13 @@ def main() -> None:
     syn = EvaluationConfig(sweeps=not args.no_sweeps).validated()
     model = load_model()
     scheme = get_scheme("ibug68", model)
-    tasks = [("synthetic", i, ss, fit_configs(syn), syn.synthetic) for i, ss in enumerate(face_seeds(syn.seed, syn.trials))]
+    tasks = [("synthetic", i, ss, fit_configs(syn)) for i, ss in enumerate(face_seeds(syn.seed, syn.trials))]
     if not args.no_real:
         real = EvaluationConfig(data="real", sweeps=not args.no_sweeps).validated()
         faces = real_faces(real.images, scheme, "auto", print)
-        tasks += [("real", i, f, fit_configs(real), None) for i, f in enumerate(faces)]
+        tasks += [("real", i, f, fit_configs(real)) for i, f in enumerate(faces)]
     codes, per_method, ratios, n = collections.Counter(), collections.Counter(), {}, 0
-    with ProcessPoolExecutor(args.jobs) as ex:
+    with ProcessPoolExecutor(args.jobs, initializer=init_worker, initargs=(syn.synthetic,)) as ex:
         for fits in ex.map(run_face, tasks):
             for method, group, index, cs, messages, ratio in fits:
                 n += 1

@@ -1,9 +1,10 @@
 """Time the synthetic face generator per face (issue 11, item 7).
 
 Prints the milliseconds per face of :func:`candidefit.evaluation.synthetic.generate_faces` (a
-batch, one :class:`~candidefit.evaluation.synthetic.SyntheticGenerator`) and of
-:func:`~candidefit.evaluation.synthetic.generate_face` called once per face (what
-``candidefit evaluate`` does in its workers), for the jaw modes asked for; best of
+batch, one :class:`~candidefit.evaluation.synthetic.SyntheticGenerator`) and of one generator's
+:meth:`~candidefit.evaluation.synthetic.SyntheticGenerator.face` called once per face (what
+``candidefit evaluate`` does in its workers; the generator made in the timed run), for the jaw
+modes asked for; best of
 ``--repeats`` runs. With ``--reference FILE`` (a copy of an older ``synthetic.py``) the
 reference is timed in turn with the current code, run by run, so both see the same machine
 load, and the faces of both are compared.
@@ -36,11 +37,12 @@ def load_reference(path: str):
 
 
 def per_face_ms(mod, model, scheme, n: int, config, single: bool) -> float:
-    """Milliseconds per face of one run: all faces at once, or one generate_face call each."""
+    """Milliseconds per face of one run: all faces at once, or one generator's face call each."""
     t = time.perf_counter()
     if single:
+        gen = mod.SyntheticGenerator(model, scheme, config)
         for i, ss in enumerate(mod.face_seeds(1, n)):
-            mod.generate_face(model, scheme, ss, config, index=i)
+            gen.face(ss, index=i)
     else:
         mod.generate_faces(model, scheme, n, seed=1, config=config)
     return (time.perf_counter() - t) / n * 1e3
@@ -70,7 +72,7 @@ def main() -> None:
         mods["reference"] = load_reference(args.reference)
     for jaw in args.jaw.split(","):
         configs = {k: m.SyntheticConfig(jaw=jaw) for k, m in mods.items()}
-        for k, m in mods.items():  # warm up: fold-free limits, fit setup
+        for k, m in mods.items():  # warm up (imports, BLAS)
             m.generate_faces(model, scheme, 2, seed=0, config=configs[k])
         if args.reference:
             faces = [m.generate_faces(model, scheme, min(args.faces, 100), seed=1, config=configs[k])
@@ -82,7 +84,7 @@ def main() -> None:
             for _ in range(args.repeats):
                 for k, m in mods.items():
                     best[k] = min(best[k], per_face_ms(m, model, scheme, args.faces, configs[k], single))
-            how = "generate_face per face" if single else "generate_faces batch"
+            how = "SyntheticGenerator.face per face" if single else "generate_faces batch"
             line = ", ".join(f"{k} {v:.3f} ms/face" for k, v in best.items())
             print(f"jaw={jaw} {how} ({args.faces} faces, best of {args.repeats}): {line}")
 

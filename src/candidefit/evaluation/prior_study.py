@@ -48,8 +48,8 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
+    SyntheticGenerator,
     face_seeds,
-    generate_face,
     max_displacement,
 )
 from candidefit.fit.fitter import Fitters
@@ -191,8 +191,7 @@ def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, 
     keep = set(subjects)
     cameras = [f for f in faces if f.info.subject in keep]
     ibug = get_scheme("ibug68", model)
-    synth = [generate_face(model, ibug, ss, SyntheticConfig(), index=i)
-             for i, ss in enumerate(face_seeds(seed, trials))]
+    synth = SyntheticGenerator(model, ibug, SyntheticConfig()).faces(face_seeds(seed, trials))
     return {"model": model, "muct": scheme, "ibug": ibug, "frontal": frontal, "cameras": cameras,
             "synthetic": synth, "fitters": Fitters(model)}
 

@@ -60,8 +60,8 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
+    SyntheticGenerator,
     face_seeds,
-    generate_face,
     max_displacement,
     noise_floor,
 )
@@ -512,16 +512,28 @@ _WORKER: dict = {}
 
 
 def _init_worker(model: CandideModel) -> None:
-    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model and
-    its Fitters (one precomputed setup per scheme and configuration)."""
+    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model, its
+    Fitters (one precomputed setup per scheme and configuration) and the synthetic face
+    generators (one per scheme and synthetic configuration, :func:`_generator`)."""
     _WORKER["model"] = model
     _WORKER["fitters"] = Fitters(model)
+    _WORKER["generators"] = {}
+
+
+def _generator(scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
+    """This worker's :class:`SyntheticGenerator` of ``scheme`` and ``config``, made at its first
+    face (so the fold-free limits are computed once per worker, not once per face)."""
+    generators = _WORKER["generators"]
+    gen = generators.get((scheme, config))
+    if gen is None:
+        gen = generators[(scheme, config)] = SyntheticGenerator(_WORKER["model"], scheme, config)
+    return gen
 
 
 def _run_task(task):
     kind, index, payload, scheme, syn_config, configs = task
     model = _WORKER["model"]
-    face = generate_face(model, scheme, payload, syn_config, index=index) if kind == "synthetic" else payload
+    face = _generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
     return index, evaluate_face(face, configs, model, scheme, index, fit=_WORKER["fitters"].fit_landmarks,
                                 with_params=kind == "muct")
 

@@ -232,9 +232,6 @@ def max_displacement(units: np.ndarray, n_vertices: int) -> np.ndarray:
     return np.linalg.norm(np.asarray(units).reshape(n_vertices, 3, -1), axis=1).max(axis=0)
 
 
-_LIMITS_CACHE: dict = {}
-
-
 def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: int = 100) -> np.ndarray:
     """Per unit and direction, the largest displacement (≤ ``amplitude``) the unit alone can
     cause without folding the mesh (``E_flip = 0``), on a grid of ``steps`` values.
@@ -253,11 +250,13 @@ def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: i
     ndarray (K, 2)
         ``[L⁺, L⁻]`` per unit: fold-free displacement towards positive and negative values
         (the grid value before the first fold; 0 if the first step already folds).
+
+    Notes
+    -----
+    Computed afresh on every call (``2·K·steps`` fold tests, a few tenths of a second for
+    CANDIDE-3's shape and animation units together); :class:`SyntheticGenerator` computes
+    them once, when it is made.
     """
-    key = (id(model), which, float(amplitude), int(steps))
-    hit = _LIMITS_CACHE.get(key)
-    if hit is not None and hit[0] is model:
-        return hit[1]
     M = model.S if which == "shape" else model.A
     n = model.n_vertices
     d = max_displacement(M, n)
@@ -273,7 +272,6 @@ def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: i
             first = int(np.argmax(flips)) if flips.any() else steps
             out[j, col] = 0.0 if first == 0 else t[first - 1]
     out.setflags(write=False)
-    _LIMITS_CACHE[key] = (model, out)
     return out
 
 
@@ -495,6 +493,15 @@ def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: Syn
     ------
     InputError
         Bad ranges, or no fold-free mesh in ``max_resample + 1`` draws (amplitudes too large).
+
+    Notes
+    -----
+    Each call makes a new :class:`SyntheticGenerator`, so it recomputes what all faces share
+    (the fold-free limits :func:`fold_free_limits` and, for ``jaw="silhouette"``, the contour
+    setup): about half a second, against a few milliseconds for the face itself. To draw many
+    faces, hold one :class:`SyntheticGenerator` (:meth:`SyntheticGenerator.face`,
+    :meth:`SyntheticGenerator.faces`) or call :func:`generate_faces`; the faces are the same,
+    bit for bit.
     """
     return SyntheticGenerator(model, scheme, config).face(seed, index)
 
