@@ -16,11 +16,11 @@ import collections
 from concurrent.futures import ProcessPoolExecutor
 
 from candidefit import load_model
-from candidefit.fit.checks import rms_radius
 from candidefit.evaluation.protocol import EvaluationConfig, evaluate_face, fit_configs, real_faces
-from candidefit.fit import fit_landmarks
-from candidefit.fit.schemes import get_scheme
 from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
+from candidefit.fit import fit_landmarks
+from candidefit.fit.checks import rms_radius
+from candidefit.fit.schemes import get_scheme
 
 _STATE: dict = {}
 
@@ -72,7 +72,7 @@ def main() -> None:
             for method, group, index, cs, messages, ratio in fits:
                 n += 1
                 ratios[(method, group)] = max(ratios.get((method, group), 0.0), ratio)
-                for c, msg in zip(cs, messages):
+                for c, msg in zip(cs, messages, strict=True):
                     codes[c] += 1
                     per_method[(method, c)] += 1
                     print(f"{group} face {index} {method}: {msg}")
