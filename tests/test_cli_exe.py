@@ -230,7 +230,7 @@ def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
 
 
 def _muct_csv() -> Path:
-    from candidefit.io.muct import default_muct_path
+    from candidefit.evaluation.muct_data import default_muct_path
 
     return default_muct_path()
 

@@ -1,4 +1,4 @@
-"""Tests of the muct68 scheme and candidefit.io.muct: the table, the mirror mapping (checked
+"""Tests of the muct68 scheme and candidefit.evaluation.muct_data: the table, the mirror mapping (checked
 against the file's ``ir`` rows), the subsets and the skipping of bad rows."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from candidefit.errors import InputError
 from candidefit.fit.schemes import MUCT68_NAMES, get_scheme, muct68
-from candidefit.io.muct import (
+from candidefit.evaluation.muct_data import (
     MUCT68_MIRROR,
     mirror_face,
     mirror_landmarks,

@@ -249,29 +249,29 @@ def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
 @pytest.mark.parametrize("suffix, atol", [("obj", 1e-9), ("ply", 1e-5), ("glb", 1e-5)])
 def test_export_result_in_camera_coordinates(model, fits, tmp_path, suffix, atol):
     pytest.importorskip("trimesh")
-    from candidefit.io.mesh import export_result, read_mesh, result_trimesh
+    from candidefit.io.mesh import read_mesh
 
     r = fits["projective"]
-    path = export_result(r, tmp_path / "sub" / f"face.{suffix}")
+    path = r.export(tmp_path / "sub" / f"face.{suffix}")
     assert path.is_file() and [p.name for p in path.parent.iterdir()] == [f"face.{suffix}"]  # atomic: no temp left
     m = read_mesh(path)
     assert len(m.vertices) == model.n_vertices == 113 and len(m.faces) == 184
     np.testing.assert_allclose(m.vertices, r.camera_vertices(), rtol=0, atol=atol * 10)
     assert float(np.median(r.camera_vertices()[:, 2])) > 0  # in front of the camera
-    tm = result_trimesh(r)
+    tm = r.to_trimesh()
     np.testing.assert_array_equal(tm.vertices, r.camera_vertices())
     np.testing.assert_array_equal(tm.faces, model.triangles)
 
 
 def test_export_result_without_pose_is_in_model_coordinates(fits, tmp_path):
     pytest.importorskip("trimesh")
-    from candidefit.io.mesh import export_result, read_mesh
+    from candidefit.io.mesh import read_mesh
 
     good = fits["projective"]
     deep = dataclasses.replace(good, mesh=dataclasses.replace(good.mesh,
                                                               model_points=good.mesh.model_points * [1.0, 1.0, 50.0]))
     assert not deep.has_pose
-    m = read_mesh(export_result(deep, tmp_path / "face.obj"))
+    m = read_mesh(deep.export(tmp_path / "face.obj"))
     np.testing.assert_allclose(m.vertices, good.mesh.v_hat, rtol=0, atol=1e-9)
     with pytest.raises(InputError, match="unknown mesh file type '.gltf'"):
-        export_result(good, tmp_path / "face.gltf")
+        good.export(tmp_path / "face.gltf")

@@ -20,7 +20,7 @@ from candidefit.evaluation.consistency import (
     mirror_unit_pairs,
     rig_consistency,
 )
-from candidefit.io.muct import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
+from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
 

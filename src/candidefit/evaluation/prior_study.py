@@ -3,7 +3,7 @@
 Every prior of :data:`candidefit.fit.prior.PRIORS` is run over a ``λ_t`` sweep with the proposed
 procedure (DLT-S-λ) on three sets of faces, next to the references A6-WP and DLT (no prior):
 
-- ``frontal``: the paper's protocol on MUCT (:func:`candidefit.io.muct.paper_protocol_faces`,
+- ``frontal``: the paper's protocol on MUCT (:func:`candidefit.evaluation.muct_data.paper_protocol_faces`,
   104 frontal faces, one per subject);
 - ``cameras``: every face (all five cameras, originals and mirrored copies) of every
   ``subject_step``-th MUCT subject, for the fold-free fraction over all view points and the
@@ -180,7 +180,7 @@ _DATA: dict = {}
 
 
 def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
-    from candidefit.io.muct import paper_protocol_faces, read_muct
+    from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
 
     scheme = muct68()
     with warnings.catch_warnings():

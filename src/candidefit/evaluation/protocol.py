@@ -35,7 +35,7 @@ face per image, named by the image file) and ``dlib`` (every face dlib detects i
 its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
 metric per group (``groups``) besides the pooled ``variants``.
 
-MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.io.muct`): every face of
+MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.evaluation.muct_data`): every face of
 ``../shared/muct/muct68.csv`` (or a subset), scheme ``muct68``, each face fitted with the
 pairs of its available points only (a per-face sub-scheme); the records also hold the pose and
 the parameters, and :func:`candidefit.evaluation.muct.summarise_muct` gives the summary (the
@@ -173,11 +173,11 @@ class EvaluationConfig:
     detect : bool
         Real data: add the ``dlib`` group (every face dlib detects in every image).
     muct : Path, optional
-        MUCT data: the landmark CSV file (default :func:`candidefit.io.muct.default_muct_path`).
+        MUCT data: the landmark CSV file (default :func:`candidefit.evaluation.muct_data.default_muct_path`).
     subset : {'all', 'frontal'}
         MUCT data: every face, or camera ``a`` not mirrored.
     faces : int, optional
-        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.io.muct.select_faces`).
+        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.evaluation.muct_data.select_faces`).
     """
 
     data: str = "synthetic"
@@ -249,7 +249,7 @@ class EvaluationConfig:
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
-        from candidefit.io.muct import MUCT_SUBSETS, default_muct_path
+        from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
 
         if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
@@ -541,7 +541,7 @@ def _run_task(task):
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
     """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
     of the data: the file, the skipped rows and the paper-protocol faces among those run."""
-    from candidefit.io.muct import (
+    from candidefit.evaluation.muct_data import (
         MUCT_IMAGE_SIZE,
         paper_protocol_faces,
         read_muct,

@@ -19,8 +19,8 @@ saying why, :meth:`FitResult.pose_dict` is None and :meth:`FitResult.camera_vert
 ``mesh.v_hat`` is the mesh in model coordinates), and :attr:`FitResult.warnings` (codes in
 :data:`candidefit.fit.checks.WARNING_CODES`).
 
-Meshes of a result are written by :mod:`candidefit.io.mesh` (:func:`~candidefit.io.mesh.result_trimesh`,
-:func:`~candidefit.io.mesh.export_result`), a layer above this one.
+The mesh of a result is :meth:`FitResult.to_trimesh` and is written by :meth:`FitResult.export`
+(OBJ, PLY, GLB, OFF or STL, atomically, through :mod:`candidefit.io.mesh`).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import numpy as np
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.fit.checks import WARNING_CODES, FitWarning, numeric_warnings, pose_checks
 from candidefit.geometry.cameras import Camera, PinholeCamera, camera_from_dict
+from candidefit.io import mesh as mesh_io
 from candidefit.model.candide import CandideModel, _lookup
 from candidefit.util.jsonable import to_jsonable
 
@@ -480,6 +481,56 @@ class FitResult:
         """The mesh as written to files (N, 3): :meth:`camera_vertices` when there is a head
         pose, else ``mesh.v_hat`` (model coordinates). Runs :meth:`estimate_head_pose` once."""
         return self.camera_vertices() if self.has_pose else self.mesh.v_hat
+
+    def to_trimesh(self, vertex_colors=None):
+        """The fitted mesh ``v̂`` (Eq. 1) as a :class:`trimesh.Trimesh`, vertex order kept.
+
+        Parameters
+        ----------
+        vertex_colors : array_like, shape (N, 3) or (N, 4), optional
+
+        Returns
+        -------
+        trimesh.Trimesh
+            In camera coordinates when the result has a head pose, else in model coordinates
+            (:meth:`mesh_vertices`; estimates the head pose once per result).
+
+        Raises
+        ------
+        InputError
+            If the mesh is not finite.
+        """
+        return mesh_io.to_trimesh(self.mesh_vertices(), self.mesh.triangles, vertex_colors)
+
+    def mesh_bytes(self, file_type: str, path=None, vertex_colors=None) -> bytes:
+        """The fitted mesh (:meth:`mesh_vertices`) encoded as ``file_type`` (one of
+        :data:`candidefit.io.mesh.MESH_FILE_TYPES`; ``path`` is named by the errors)."""
+        return mesh_io.mesh_bytes(self.mesh_vertices(), self.mesh.triangles, file_type, vertex_colors, path)
+
+    def export(self, path, file_type: str | None = None, vertex_colors=None):
+        """Write the fitted mesh to ``path`` (OBJ, PLY, GLB, OFF or STL by suffix), atomically.
+
+        The vertices are those ``candidefit fit`` writes: camera coordinates when there is a
+        head pose, else model coordinates (:meth:`mesh_vertices`).
+
+        Parameters
+        ----------
+        path : str or Path
+        file_type : str, optional
+            Overrides the type taken from ``path``'s suffix.
+        vertex_colors : array_like, optional
+
+        Returns
+        -------
+        Path
+            ``path``.
+
+        Raises
+        ------
+        InputError
+            Unknown file type (naming ``path``), a non-finite mesh, or the file cannot be written.
+        """
+        return mesh_io.export_mesh(self.mesh_vertices(), self.mesh.triangles, path, file_type, vertex_colors)
 
     # --- JSON ---------------------------------------------------------------------------------
     def to_dict(self) -> dict:

@@ -1,4 +1,5 @@
-"""Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files.
+"""Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files (a fit's
+mesh: :meth:`candidefit.fit.result.FitResult.to_trimesh` and :meth:`~candidefit.fit.result.FitResult.export`).
 
 Meshes are built with ``process=False``, so the vertex order of the model is kept and the
 vertices no triangle uses (9 of CANDIDE-3's 113) are kept too: vertex ``i`` of a written file is
@@ -21,7 +22,7 @@ atomically; use ``.glb``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -29,11 +30,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import atomic_write_bytes
 from candidefit.util.files import check_regular_file
 
-if TYPE_CHECKING:
-    from candidefit.fit.result import FitResult
-
-__all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type",
-           "result_trimesh", "result_mesh_bytes", "export_result"]
+__all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
 
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
@@ -195,77 +192,6 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     except OSError as exc:
         raise InputError(f"cannot write mesh: {exc.strerror or exc}", path) from None
     return path
-
-
-def result_trimesh(result: FitResult, vertex_colors=None):
-    """The fitted mesh ``v̂`` (Eq. 1) of a result as a :class:`trimesh.Trimesh`, vertex order kept.
-
-    Parameters
-    ----------
-    result : FitResult
-    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
-
-    Returns
-    -------
-    trimesh.Trimesh
-        In camera coordinates when the result has a head pose (:meth:`FitResult.camera_vertices`),
-        else in model coordinates (``result.mesh.v_hat``): :meth:`FitResult.mesh_vertices`.
-        Estimates the head pose (once per result).
-
-    Raises
-    ------
-    InputError
-        If the mesh is not finite.
-    """
-    return to_trimesh(result.mesh_vertices(), result.mesh.triangles, vertex_colors)
-
-
-def result_mesh_bytes(result: FitResult, file_type: str, path: str | Path | None = None,
-                      vertex_colors=None) -> bytes:
-    """The fitted mesh of a result (:meth:`FitResult.mesh_vertices`) encoded as ``file_type``.
-
-    Parameters
-    ----------
-    result : FitResult
-    file_type : str
-        One of :data:`MESH_FILE_TYPES`.
-    path : str or Path, optional
-        Named by the errors.
-    vertex_colors : array_like, optional
-
-    Returns
-    -------
-    bytes
-    """
-    return mesh_bytes(result.mesh_vertices(), result.mesh.triangles, file_type, vertex_colors, path)
-
-
-def export_result(result: FitResult, path: str | Path, file_type: str | None = None,
-                  vertex_colors=None) -> Path:
-    """Write the fitted mesh of a result to ``path`` (OBJ, PLY, GLB, OFF or STL by suffix), atomically.
-
-    The vertices are those ``candidefit fit`` writes: camera coordinates when there is a head
-    pose, else model coordinates (:meth:`FitResult.mesh_vertices`).
-
-    Parameters
-    ----------
-    result : FitResult
-    path : str or Path
-    file_type : str, optional
-        Overrides the type taken from ``path``'s suffix.
-    vertex_colors : array_like, optional
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        Unknown file type (naming ``path``), a non-finite mesh, or the file cannot be written.
-    """
-    return export_mesh(result.mesh_vertices(), result.mesh.triangles, path, file_type, vertex_colors)
 
 
 def read_mesh(path: str | Path):

@@ -495,7 +495,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         File stem; default the image file's stem (``'landmarks'`` without an image file).
     model : CandideModel, optional
         Triangles for the overlay (default: the result's; the meshes are the result's own,
-        :func:`candidefit.io.mesh.result_mesh_bytes`).
+        :meth:`candidefit.fit.result.FitResult.mesh_bytes`).
     meshes : sequence of str
         Mesh file types per face (camera coordinates, :meth:`FitResult.camera_vertices`); a
         face without a head pose gets none (its JSON warnings say why).
@@ -514,7 +514,6 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     InputError
         A file cannot be written (naming it); nothing of this set is left.
     """
-    from candidefit.io.mesh import result_mesh_bytes
     from candidefit.photo.imaging import encode_image
 
     out_dir = Path(out_dir)
@@ -537,7 +536,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                 continue
             for ext in meshes:
                 fname = f"{stem}_face{k}.{ext}"
-                _write_bytes(files.temp(fname), result_mesh_bytes(r, ext, path=out_dir / fname),
+                _write_bytes(files.temp(fname), r.mesh_bytes(ext, path=out_dir / fname),
                              out_dir / fname)
                 outputs["meshes"].append(str(out_dir / fname))
         d = fit.to_dict()
