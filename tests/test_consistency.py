@@ -161,9 +161,9 @@ def test_head_pose_matches_pose_dict(model):
     pytest.importorskip("cv2")
     if not MUCT.is_file():
         pytest.skip(f"MUCT landmarks {MUCT} not found")
+    from candidefit.evaluation.muct_data import read_muct, select_faces
     from candidefit.fit.fitting import fit_landmarks
     from candidefit.fit.schemes import muct68
-    from candidefit.evaluation.muct_data import read_muct, select_faces
 
     faces = select_faces(read_muct(MUCT).faces, "all", 6)  # cameras a-c, with mirrors
     s = muct68()

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.fit.schemes import MUCT68_NAMES, get_scheme, muct68
 from candidefit.evaluation.muct_data import (
     MUCT68_MIRROR,
     mirror_face,
@@ -21,6 +20,7 @@ from candidefit.evaluation.muct_data import (
     read_muct,
     select_faces,
 )
+from candidefit.fit.schemes import MUCT68_NAMES, get_scheme, muct68
 
 MUCT = Path(__file__).resolve().parents[1].parent / "shared" / "muct" / "muct68.csv"
 needs_muct = pytest.mark.skipif(not MUCT.is_file(), reason=f"MUCT landmarks {MUCT} not found")

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from candidefit.errors import InputError
+from candidefit.evaluation.muct_data import read_muct
 from candidefit.fit.schemes import read_scheme_csv
 from candidefit.io.landmarks import read_landmarks
-from candidefit.evaluation.muct_data import read_muct
 from candidefit.model.lookup import install_model
 from candidefit.model.wfm import read_wfm
 from candidefit.util import files as safe_io

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -127,6 +128,18 @@ def _check_image_size(image_size) -> tuple[int, int] | None:
     return int(a[0]), int(a[1])
 
 
+class InitialPoint(Protocol):
+    """What a warm start (``initial``) needs: a previous fit's parameters and camera — a
+    :class:`FitResult`, or e.g. the tracker's damped :class:`~candidefit.photo.pipeline.WarmStart`."""
+
+    @property
+    def shape(self) -> Any: ...
+    @property
+    def animation(self) -> Any: ...
+    @property
+    def camera(self) -> Any: ...
+
+
 def _check_initial(initial, model: CandideModel) -> None:
     """A warm start must be a finite FitResult of this model's parameter count (or any object
     with ``shape``, ``animation`` and ``camera``, the camera None or a finite camera)."""
@@ -211,7 +224,7 @@ class Fitter:
         return self._setups[fixed_shape]
 
     # ------------------------------------------------------------------------------------------
-    def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: FitResult | None = None,
+    def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: InitialPoint | None = None,
             fixed_shape=None) -> FitResult:
         """Fit one face (Eq. 10 with the Fitter's method).
 
@@ -364,7 +377,7 @@ class Fitters:
 
     def fit_landmarks(self, landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
                       options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
-                      initial: FitResult | None = None, fixed_shape=None, **kwargs) -> FitResult:
+                      initial: InitialPoint | None = None, fixed_shape=None, **kwargs) -> FitResult:
         """:func:`candidefit.fit.fitting.fit_landmarks` through these Fitters (``model``, if
         given, must be this object's model).
 

@@ -43,6 +43,7 @@ from candidefit.fit.fitter import (
     MIN_RELATIVE_SPREAD,
     REFERENCE_RADIUS_PX,
     Fitter,
+    InitialPoint,
     effective_lambda,
 )
 from candidefit.fit.options import FitOptions
@@ -73,7 +74,7 @@ def landmark_cost(result: FitResult) -> float:
 
 def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
                   options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
-                  initial: FitResult | None = None, fixed_shape=None, **kwargs) -> FitResult:
+                  initial: InitialPoint | None = None, fixed_shape=None, **kwargs) -> FitResult:
     """Fit CANDIDE-3 to 2D feature points, minimising Eq. 10 with the chosen method: one
     ``Fitter(model, scheme, options, **kwargs).fit(...)`` (:class:`~candidefit.fit.fitter.Fitter`;
     make one Fitter to fit many faces with the same options, it precomputes once).
