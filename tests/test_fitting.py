@@ -470,3 +470,36 @@ def test_jaw_outline_is_model_data(model):
     assert inner.any() and all(tuple(e) in boundary for e in E[inner].tolist())
     setup = prepare(model, get_scheme("ibug68", model), FitOptions())
     assert np.array_equal(setup.outline_edges, E)
+
+
+def test_a_fit_runs_with_one_blas_thread_and_restores_the_callers(model, monkeypatch):
+    """Issue 11, item 3: the library holds BLAS to one thread during every fit, whoever calls it,
+    and gives the caller back its own setting afterwards."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from candidefit import Fitter
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    if not blas_threads():
+        pytest.skip("no BLAS library that threadpoolctl can control")
+    fitter = Fitter(model, "ibug68", method="DLT")
+    seen = []
+    real_run = Fitter._run
+
+    def run(self, problem):
+        seen.append(blas_threads())
+        return real_run(self, problem)
+
+    monkeypatch.setattr(Fitter, "_run", run)
+    pts = cams.WeakPerspectiveCamera([np.pi, 0.0, 0.0], 100.0, [320.0, 240.0]).project(model.vertices)
+    pts = pts[fitter.scheme.vertex_indices][np.argsort(fitter.scheme.point_indices)]
+    f = np.full((fitter.scheme.n_points, 2), np.nan)
+    f[np.sort(fitter.scheme.point_indices)] = pts
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        fitter.fit(f)
+        after = blas_threads()
+    assert seen and all(n == 1 for n in seen[0])
+    assert after == before

@@ -216,6 +216,22 @@ class Fitter:
         self.method = self._setups[False].method
         self.term = self._setups[False].prior.term(self.options.prior, angle_deg=self.options.prior_angle,
                                                    hinge_weight=self.options.prior_hinge_weight)
+        self._threads: Any = None  # threadpoolctl's controller, made at the first fit (not pickled)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_threads"] = None  # holds library handles; a worker process makes its own
+        return state
+
+    def _one_blas_thread(self):
+        """A context holding BLAS to one thread during a fit, whoever calls it: the fit's matrices
+        are small, and threads only add overhead and contention between worker processes (about
+        10 µs a fit; the controller is made once per Fitter)."""
+        if self._threads is None:
+            from threadpoolctl import ThreadpoolController
+
+            self._threads = ThreadpoolController()
+        return self._threads.limit(limits=1)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
         """The precomputed setup (with the shape held fixed: made at its first use)."""
@@ -255,7 +271,7 @@ class Fitter:
         t_start = time.perf_counter()
         problem, f_all = self._problem(landmarks, image_size, initial, fixed_shape)
         numeric: list[str] = []
-        with checks.numeric_warnings(numeric):
+        with self._one_blas_thread(), checks.numeric_warnings(numeric):
             state = self._run(problem)
         return _build_result(self, problem, state, numeric, t_start)
 
