@@ -143,43 +143,52 @@ def bench(
     faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
     method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
-    repeat: int = typer.Option(3, "--repeat", min=1, help="Time each fit this many times and keep the fastest."),
-    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos fit_shape_and_pose (needs eos-py)."),
+    repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
+    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
-    """Median time per fit of every method on a fixed, seeded set of synthetic faces (one thread)."""
+    """CPU and wall time per fit (median, p90) of every method on a fixed, seeded set of synthetic faces
+    (one thread), fit_many faces/s with 1 and 2 workers, and eos on the same faces when installed."""
     from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
     from candidefit.fit.options import get_method
     from candidefit.model.lookup import load_model
+    from candidefit.util.paths import shared_dir
 
     methods = [get_method(m_).name for m_ in method] if method else None
     m = load_model(model)
-    out = run_benchmark(m, faces, seed, methods, repeat)
+    shared = shared_dir()
+    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=shared / "eos-sfm")
     if eos_bench:
-        from candidefit.util.paths import shared_dir
-
-        shared = shared_dir()
         out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
-        if out["eos"] is None:
-            warning_line("eos-py is not installed; skipping the eos comparison")
     if json_out:
         _print_json(out)
         return
+    if out["eos_ms_median"] is None:
+        warning_line("eos-py is not installed (or its model files are missing): no eos times")
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"median time per fit, {faces} synthetic iBUG-68 faces, 1 thread")
-    for col in ("method", "ms median", "ms p90", "mse px²", "e_flip"):
-        t.add_column(col, justify="right" if col != "method" else "left")
+    t = Table(title=f"time per fit (ms), {faces} synthetic iBUG-68 faces, 1 thread, CPU and wall")
+    t.add_column("method", no_wrap=True)
+    for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
+        t.add_column(col, justify="right")
     for name, d in out["methods"].items():
-        t.add_row(name, f"{d['ms_median']:.2f}", f"{d['ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}",
-                  f"{d['e_flip_mean']:.2f}")
+        t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
+                  f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
     Console().print(t)
+    if out["fit_many_faces_per_s"]:
+        rates = ", ".join(f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''}"
+                          for k, v in out["fit_many_faces_per_s"].items())
+        typer.echo(f"fit_many (DLT-S-lambda, wall time, worker start-up included): {rates}")
+    if out["eos_ms_median"] is not None:
+        typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
+                   f"{out['eos_ms_median']:.2f} ms with its default contour, "
+                   f"{out['eos_no_contour_ms_median']:.2f} ms without it")
     if out.get("eos"):
         e = out["eos"]
-        typer.echo(f"on the {e['faces']} annotated photos (68 points): eos fit_shape_and_pose "
-                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms (median)")
+        typer.echo(f"on the {e['faces']} annotated photos (68 points, CPU median): eos fit_shape_and_pose "
+                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms")
 
 
 def _register_commands() -> None:

@@ -1,9 +1,14 @@
-"""Speed benchmark: median time per fit of a fixed, seeded set of synthetic 68-point faces.
+"""Speed benchmark: CPU and wall time per fit of a fixed, seeded set of synthetic 68-point faces.
 
 ``candidefit bench`` runs every method of :data:`candidefit.fit.options.METHODS` on the same faces,
 one BLAS thread, after one warm-up fit per method (precomputation is cached per model and
-scheme, as in any real use), and reports the median wall time per fit. Optionally the eos
-library's ``fit_shape_and_pose`` (``pip install eos-py``) runs on the same 68 landmarks for scale.
+scheme, as in any real use). Each fit is timed twice at once: CPU time of this process
+(:func:`time.process_time`, which a loaded machine does not inflate) and wall time
+(:func:`time.perf_counter`); each face's time is the median of its ``repeat`` fits and the report
+gives the median and 90th percentile over faces. It also measures the throughput of
+:meth:`~candidefit.fit.fitter.Fitter.fit_many` with 1 and 2 workers and, when the eos library
+is installed (``pip install eos-py``), times eos's ``fit_shape_and_pose`` on the same faces' landmarks,
+with its default contour fitting and without it.
 """
 
 from __future__ import annotations
@@ -20,20 +25,48 @@ from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
 
-__all__ = ["benchmark_faces", "run_benchmark", "run_eos_benchmark"]
+__all__ = ["benchmark_faces", "median_p90", "run_benchmark", "run_eos_benchmark", "run_eos_on_faces"]
 
 PROPOSED = "DLT-S-lambda"
 REFERENCE = "A6-WP"
+IMAGE_SIZE = (640, 480)
 
 
-def _best_ms(fn, repeat: int):
-    """Fastest of ``repeat`` calls of ``fn`` in milliseconds, and the last call's result."""
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
+def median_p90(values) -> tuple[float, float]:
+    """Median and 90th percentile (the sorted value at index ``min(n - 1, floor(0.9 n))``) of ``values``.
+
+    Parameters
+    ----------
+    values : sequence of float
+        At least one value.
+
+    Returns
+    -------
+    median, p90 : float
+    """
+    v = sorted(float(x) for x in values)
+    if not v:
+        raise ValueError("values must not be empty")
+    return statistics.median(v), v[min(len(v) - 1, int(0.9 * len(v)))]
+
+
+def _timed_ms(fn, repeat: int):
+    """CPU and wall time of one call of ``fn`` in milliseconds, each the median of ``repeat`` calls.
+
+    Returns
+    -------
+    cpu_ms, wall_ms : float
+    out
+        The last call's result.
+    """
+    cpu, wall, out = [], [], None
+    for _ in range(max(1, int(repeat))):
+        c0, w0 = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best * 1000.0, out
+        c1, w1 = time.process_time(), time.perf_counter()
+        cpu.append(c1 - c0)
+        wall.append(w1 - w0)
+    return statistics.median(cpu) * 1000.0, statistics.median(wall) * 1000.0, out
 
 
 def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: float = 1.0):
@@ -51,67 +84,117 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
     return scheme, [face.landmarks_at(noise_px) for face in faces]
 
 
-def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
-                  progress=None) -> dict:
-    """Median time per fit (ms) of each method on :func:`benchmark_faces`.
+def _fit_many_faces_per_s(model: CandideModel, scheme, faces, jobs) -> dict:
+    """Faces per second (wall time) of ``Fitter(...).fit_many(faces, jobs=j)`` for DLT-S-lambda, for each
+    ``j`` in ``jobs``; the fitter's setup and a warm-up fit come first, the worker processes'
+    start-up is included in the time.
 
     Returns
     -------
     dict
-        ``faces``, ``seed``, ``methods`` (name → ``{"ms_median", "ms_p90", "mse_px2_mean",
-        "e_flip_mean"}``), ``proposed_ms_median`` (DLT-S-lambda), ``reference_ms_median`` (A6-WP).
+        ``str(j)`` → faces per second.
+    """
+    fitter = Fitter(model, scheme, method=PROPOSED)
+    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
+    batch = [(f, IMAGE_SIZE) for f in faces]
+    out = {}
+    for j in jobs:
+        t0 = time.perf_counter()
+        fitter.fit_many(batch, jobs=j)
+        out[str(j)] = len(faces) / (time.perf_counter() - t0)
+    return out
+
+
+def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
+                  progress=None, eos_dir: Path | None = None, jobs=(1, 2)) -> dict:
+    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces`, ``fit_many``
+    throughput and, with ``eos_dir`` and eos installed, eos's ``fit_shape_and_pose`` on the same faces.
+
+    Parameters
+    ----------
+    model : CandideModel
+    n, seed : int
+        Number of synthetic faces and their seed.
+    methods : list of str, optional
+        Method names (default: all of ``METHODS``).
+    repeat : int
+        Fits per face; the face's time is their median.
+    progress : callable, optional
+        Called with each method's name when it is done.
+    eos_dir : Path, optional
+        The Surrey Face Model files for eos; None skips eos (its keys are None).
+    jobs : sequence of int
+        Worker counts of the ``fit_many`` throughput (empty: skip it).
+
+    Returns
+    -------
+    dict
+        ``faces``, ``seed``, ``landmarks``, ``threads``, ``repeat``; ``methods`` (name →
+        ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median", "wall_ms_p90", "ms_median", "ms_p90",
+        "mse_px2_mean", "e_flip_mean"}``, where ``ms_median``/``ms_p90`` repeat the CPU figures for
+        compatibility); ``proposed_ms_median`` (CPU, DLT-S-lambda), ``proposed_wall_ms_median``
+        (wall, DLT-S-lambda), ``reference_ms_median`` (CPU, A6-WP); ``fit_many_faces_per_s``
+        (``{"1": ..., "2": ...}``, DLT-S-lambda, wall time including worker start-up);
+        ``eos_ms_median``, ``eos_no_contour_ms_median`` (CPU; None without eos) and ``eos_faces``.
     """
     from threadpoolctl import threadpool_limits
 
     scheme, faces = benchmark_faces(model, n, seed)
     methods = list(methods or METHODS)
-    out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "methods": {}}
+    out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "repeat": repeat,
+                 "methods": {}}
     with threadpool_limits(limits=1):
         for name in methods:
             fitter = Fitter(model, scheme, method=name)  # the setup, precomputed once per method
-            fitter.fit(faces[0], image_size=(640, 480))  # warm-up
-            times, mses, flips = [], [], []
+            fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
+            cpu, wall, mses, flips = [], [], [], []
             for f in faces:
-                ms, r = _best_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=(640, 480)), repeat)
-                times.append(ms)
+                c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
+                cpu.append(c)
+                wall.append(w)
                 mses.append(r.mse_px2)
                 flips.append(r.e_flip)
-            times.sort()
+            cpu_med, cpu_p90 = median_p90(cpu)
+            wall_med, wall_p90 = median_p90(wall)
             out["methods"][name] = {
-                "ms_median": statistics.median(times),
-                "ms_p90": times[min(len(times) - 1, int(0.9 * len(times)))],
+                "cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90,
+                "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
+                "ms_median": cpu_med, "ms_p90": cpu_p90,
                 "mse_px2_mean": float(np.mean(mses)),
                 "e_flip_mean": float(np.mean(flips)),
             }
             if progress is not None:
                 progress(name)
     if PROPOSED in out["methods"]:
-        out["proposed_ms_median"] = out["methods"][PROPOSED]["ms_median"]
+        out["proposed_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
+        out["proposed_wall_ms_median"] = out["methods"][PROPOSED]["wall_ms_median"]
     if REFERENCE in out["methods"]:
-        out["reference_ms_median"] = out["methods"][REFERENCE]["ms_median"]
+        out["reference_ms_median"] = out["methods"][REFERENCE]["cpu_ms_median"]
+    out["fit_many_faces_per_s"] = _fit_many_faces_per_s(model, scheme, faces, jobs) if jobs else {}
+    eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
+    out["eos_ms_median"] = eos["eos_ms_median"] if eos else None
+    out["eos_no_contour_ms_median"] = eos["eos_no_contour_ms_median"] if eos else None
+    out["eos_faces"] = eos["faces"] if eos else 0
     return out
 
 
-def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
-    """Side by side with eos: ``fit_shape_and_pose`` (Surrey Face Model, 6 expression
-    blendshapes, default 5 iterations) and DLT-S-lambda on the same 68 human-annotated points
-    of every ``.pts`` file in ``images_dir`` (synthetic CANDIDE-3 faces have no points for the
-    iBUG landmarks without a CANDIDE-3 vertex, so they cannot be given to eos).
+def _eos_setup(eos_dir: Path):
+    """The eos module and its Surrey Face Model objects from ``eos_dir``, or None when eos-py is not
+    installed or a file is missing.
 
-    Returns None when eos-py is not installed; else ``{"eos_ms_median", "candidefit_ms_median",
-    "faces", "repeat"}`` (each fit timed ``repeat`` times, fastest kept, median over faces).
+    Returns
+    -------
+    tuple or None
+        ``(eos, model_with_expressions, mapper, edge_topology, contour_landmarks, model_contour)``.
     """
     try:
         import eos
     except ImportError:
         return None
-    from threadpoolctl import threadpool_limits
-
-    from candidefit.io.landmarks import read_landmarks
-
-    scheme = get_scheme("ibug68", model)
-    faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
-    if not faces:
+    eos_dir = Path(eos_dir)
+    names = ("sfm_shape_3448.bin", "expression_blendshapes_3448.bin", "ibug_to_sfm.txt",
+             "sfm_3448_edge_topology.json", "sfm_model_contours.json")
+    if not all((eos_dir / name).is_file() for name in names):
         return None
     mm = eos.morphablemodel.load_model(str(eos_dir / "sfm_shape_3448.bin"))
     blend = eos.morphablemodel.load_blendshapes(str(eos_dir / "expression_blendshapes_3448.bin"))
@@ -121,16 +204,99 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     edges = eos.morphablemodel.load_edge_topology(str(eos_dir / "sfm_3448_edge_topology.json"))
     contour = eos.fitting.ContourLandmarks.load(str(eos_dir / "ibug_to_sfm.txt"))
     model_contour = eos.fitting.ModelContour.load(str(eos_dir / "sfm_model_contours.json"))
+    return eos, morph, mapper, edges, contour, model_contour
 
-    t_eos, t_ours = [], []
-    fitter = Fitter(model, scheme)
+
+def _eos_landmarks(eos, f: np.ndarray) -> list:
+    """eos landmarks (iBUG names ``"1"`` … ``"68"``) of the finite points of ``f`` (68, 2)."""
+    return [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)
+            if np.isfinite(x) and np.isfinite(y)]
+
+
+def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZE) -> dict | None:
+    """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expression blendshapes,
+    default 5 iterations) on the finite landmarks of each of ``faces``, with eos's default contour
+    fitting (``contour_landmarks``, ``model_contour``) and without it (the overload without them).
+
+    Parameters
+    ----------
+    eos_dir : Path
+        The folder of the Surrey Face Model files (``/work/shared/eos-sfm``).
+    faces : list of ndarray (68, 2)
+        iBUG-68 landmarks; NaN rows (no CANDIDE-3 vertex) are left out.
+    repeat : int
+        Fits per face; the face's time is their median.
+    image_size : (int, int)
+        Width and height given to eos.
+
+    Returns
+    -------
+    dict or None
+        None when eos-py is not installed or a model file is missing; else ``{"eos_ms_median",
+        "eos_no_contour_ms_median", "eos_wall_ms_median", "eos_no_contour_wall_ms_median", "faces"}``
+        (CPU medians over faces unless named wall).
+    """
+    setup = _eos_setup(eos_dir)
+    if setup is None or not faces:
+        return None
+    eos, morph, mapper, edges, contour, model_contour = setup
+    from threadpoolctl import threadpool_limits
+
+    w, h = (int(v) for v in image_size)
+    cpu_c, wall_c, cpu_n, wall_n = [], [], [], []
     with threadpool_limits(limits=1):
         for f in faces:
-            lms = [eos.core.Landmark(str(i + 1), [float(x), float(y)]) for i, (x, y) in enumerate(f)]
+            lms = _eos_landmarks(eos, np.asarray(f, dtype=float))
+            c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(
+                morph, lms, mapper, w, h, edges, contour, model_contour), repeat)
+            cpu_c.append(c)
+            wall_c.append(wt)
+            c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h), repeat)
+            cpu_n.append(c)
+            wall_n.append(wt)
+    return {"eos_ms_median": statistics.median(cpu_c), "eos_no_contour_ms_median": statistics.median(cpu_n),
+            "eos_wall_ms_median": statistics.median(wall_c), "eos_no_contour_wall_ms_median": statistics.median(wall_n),
+            "faces": len(faces)}
+
+
+def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
+    """Side by side with eos on photos: ``fit_shape_and_pose`` (default contour, 5 iterations) and
+    DLT-S-lambda on the same 68 human-annotated points of every ``.pts`` file in ``images_dir``.
+
+    Parameters
+    ----------
+    model : CandideModel
+    eos_dir : Path
+        The Surrey Face Model files.
+    images_dir : Path
+        Folder of ``.pts`` files.
+    repeat : int
+        Fits per photo; the photo's time is their median.
+
+    Returns
+    -------
+    dict or None
+        None when eos-py is not installed (or no ``.pts`` file); else ``{"eos_ms_median",
+        "candidefit_ms_median", "faces", "repeat"}`` (CPU time, median over photos).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from candidefit.io.landmarks import read_landmarks
+
+    setup = _eos_setup(eos_dir)
+    faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
+    if setup is None or not faces:
+        return None
+    eos, morph, mapper, edges, contour, model_contour = setup
+    t_eos, t_ours = [], []
+    fitter = Fitter(model, get_scheme("ibug68", model))
+    with threadpool_limits(limits=1):
+        for f in faces:
+            lms = _eos_landmarks(eos, f)
             w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
-            t_eos.append(_best_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
+            t_eos.append(_timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
                 morph, lms, mapper, w, h, edges, contour, model_contour), repeat)[0])
             fitter.fit(f)
-            t_ours.append(_best_ms(lambda f=f: fitter.fit(f), repeat)[0])
+            t_ours.append(_timed_ms(lambda f=f: fitter.fit(f), repeat)[0])
     return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}
