@@ -141,12 +141,43 @@ def test_subsets_json_counts(model, model_path):
 
 @pytest.mark.slow
 def test_bench_json(model_path):
+    """Every key of issue 11; CPU time per fit never exceeds its wall time (one thread)."""
     res = run("bench", "--faces", "3", "--repeat", "1", "--json", "--model", model_path)
     assert res.returncode == 0, res.stderr
     d = json.loads(res.stdout)
-    assert {"proposed_ms_median", "reference_ms_median", "methods"} <= set(d)
-    assert d["proposed_ms_median"] > 0 and d["reference_ms_median"] > 0
-    assert "DLT-S-lambda" in d["methods"] and all(m["ms_median"] > 0 for m in d["methods"].values())
+    keys = {"proposed_ms_median", "proposed_wall_ms_median", "reference_ms_median", "fit_many_faces_per_s",
+            "eos_ms_median", "eos_no_contour_ms_median", "methods"}
+    assert keys <= set(d) and d["faces"] == 3 and d["repeat"] == 1
+    assert d["proposed_ms_median"] > 0 and d["proposed_wall_ms_median"] > 0 and d["reference_ms_median"] > 0
+    assert set(d["fit_many_faces_per_s"]) == {"1", "2"} and all(v > 0 for v in d["fit_many_faces_per_s"].values())
+    assert "DLT-S-lambda" in d["methods"] and "A6-WP" in d["methods"]
+    for name, m in d["methods"].items():
+        assert m["ms_median"] == m["cpu_ms_median"] > 0 and m["ms_p90"] == m["cpu_ms_p90"], name
+        assert m["cpu_ms_median"] <= m["cpu_ms_p90"] and m["wall_ms_median"] <= m["wall_ms_p90"], name
+        assert m["cpu_ms_median"] <= m["wall_ms_median"] * 1.05 + 0.05, name
+        assert m["cpu_ms_p90"] <= m["wall_ms_p90"] * 1.05 + 0.05, name
+    assert d["proposed_ms_median"] == d["methods"]["DLT-S-lambda"]["cpu_ms_median"]
+    assert d["proposed_wall_ms_median"] == d["methods"]["DLT-S-lambda"]["wall_ms_median"]
+    assert d["reference_ms_median"] == d["methods"]["A6-WP"]["cpu_ms_median"]
+    try:
+        import eos  # noqa: F401
+    except ImportError:
+        assert d["eos_ms_median"] is None and d["eos_no_contour_ms_median"] is None
+    else:
+        assert d["eos_ms_median"] > 0 and d["eos_no_contour_ms_median"] > 0
+
+
+def test_bench_text_says_when_eos_is_missing(model_path):
+    """Without eos the text output has one warning line on stderr; with it, the eos line on stdout."""
+    res = run("bench", "--faces", "1", "--repeat", "1", "--method", "A6-WP", "--model", model_path)
+    assert res.returncode == 0, res.stderr
+    assert "A6-WP" in res.stdout and "fit_many (DLT-S-lambda" in res.stdout
+    try:
+        import eos  # noqa: F401
+    except ImportError:
+        assert res.stderr.count("warning: eos-py is not installed") == 1 and "eos fit_shape" not in res.stdout
+    else:
+        assert "eos fit_shape_and_pose on the same 1 faces" in res.stdout and "warning" not in res.stderr
 
 
 def test_model_without_the_schemes_vertices_is_one_line(model, tmp_path):
