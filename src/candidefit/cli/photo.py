@@ -406,6 +406,12 @@ def track(
         help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). "
              "--no-warm-start fits every frame cold.",
     ),
+    detect_every: int = typer.Option(
+        30, "--detect-every",  # = candidefit.photo.pipeline.DETECT_EVERY_DEFAULT (a test checks)
+        help="Run the face detector every N frames while the face is tracked (at once when it is lost: "
+             "it jumped, left the frame, or its fit got worse); in between, only the landmarks are placed "
+             "in the box from the previous frame's. 1 = detect every frame.",
+    ),
     video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
     max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many frames."),
     progress: bool = typer.Option(
@@ -433,6 +439,8 @@ def track(
 
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
+    if detect_every < 1:
+        raise InputError(f"--detect-every must be at least 1, got {detect_every}")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     check_output_dir(output)
@@ -450,7 +458,7 @@ def track(
                 res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
                                   share_shape=share_shape, warm_start=warm_start, smooth=smooth,
                                   write_video=video_out, progress=bar if progress and not json_out else None,
-                                  max_frames=max_frames, min_score=min_score, name=name,
+                                  max_frames=max_frames, min_score=min_score, name=name, detect_every=detect_every,
                                   on_frame=_warning_counter(counts))
             entry.update(res.summary())
             if counts:

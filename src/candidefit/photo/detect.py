@@ -39,6 +39,7 @@ from candidefit.errors import InputError
 __all__ = [
     "Detection",
     "LandmarkDetector",
+    "BoxLandmarker",
     "DlibDetector",
     "largest_detection",
     "select_faces",
@@ -137,6 +138,16 @@ class LandmarkDetector(Protocol):
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Detect faces in an ``HxWx3`` ``uint8`` BGR image; return them largest first."""
+        ...
+
+
+@runtime_checkable
+class BoxLandmarker(Protocol):
+    """A detector that can also place the landmarks of a face whose box is known, without
+    scanning the image (the tracker's frames between detections, ``track --detect-every``)."""
+
+    def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
+        """The face's landmarks inside ``box`` ``(x0, y0, x1, y1)`` of an ``HxWx3`` BGR image."""
         ...
 
 
@@ -430,6 +441,37 @@ class DlibDetector:
         dets.sort(key=lambda d: -d.area)
         self._set_timing(t1 - t0, time.perf_counter() - t1)
         return dets
+
+    def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
+        """The 68 landmarks of the face in ``box``, by the shape predictor alone (no face scan).
+
+        The box should be placed as the detector places its boxes (the tracker derives it from
+        the previous frame's landmarks and the last detection's box); the predictor puts a face
+        into any box, so whether there is one is the caller's to check.
+
+        Parameters
+        ----------
+        image : ndarray
+            ``HxWx3`` ``uint8`` BGR image (grey ``HxW`` and BGRA accepted).
+        box : sequence of 4 float
+            ``(x0, y0, x1, y1)`` in pixels.
+
+        Returns
+        -------
+        Detection
+            ``box`` as given, ``confidence`` NaN (no detector score).
+        """
+        t0 = time.perf_counter()
+        b = np.asarray(box, dtype=float).reshape(-1)
+        if b.shape != (4,) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
+            raise InputError(f"box must be finite (x0, y0, x1, y1) with x0 < x1 and y0 < y1, got {box!r}",
+                             param="box")
+        rgb = _to_rgb(image)
+        shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in b)))
+        pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
+        det = Detection(box=tuple(b), landmarks=pts, scheme="ibug68", confidence=float("nan"))
+        self._set_timing(0.0, time.perf_counter() - t0)
+        return det
 
     def _set_timing(self, detection: float, landmarks: float) -> None:
         """``last_timing``: seconds of the last :meth:`detect` spent finding faces and placing

@@ -68,6 +68,8 @@ __all__ = [
     "ExponentialSmoother",
     "WarmStart",
     "WarmStartGuard",
+    "RedetectionPolicy",
+    "DETECT_EVERY_DEFAULT",
     "warm_start_point",
     "camera_scale",
     "fit_tracked_frame",
@@ -102,7 +104,9 @@ class FaceFit:
         Seconds per stage: ``detection``, ``landmarks``, ``fit`` (None where a stage did not
         run separately, e.g. dlib's landmarks are found inside its detection call).
     source : str
-        ``'detector'`` or ``'landmarks'`` (read from a file or given as an array).
+        ``'detector'``, ``'landmarks'`` (read from a file or given as an array) or
+        ``'tracker'`` (a video frame's landmarks placed in the box from the previous frame's,
+        without detection: :class:`RedetectionPolicy`).
     """
 
     result: FitResult
@@ -580,6 +584,11 @@ class ExponentialSmoother:
         self.state = None
 
 
+#: ``track --detect-every``: frames from one face detection to the next while the face is
+#: tracked (measured on a 1280×1024 clip, docs/tracking.md "Detecting every N frames").
+DETECT_EVERY_DEFAULT = 30
+
+
 #: Fraction ``κ`` of the previous frame's action parameters dropped from a warm start
 #: (``a₀ = (1 − κ)·a_prev``); see :func:`warm_start_point`.
 WARM_START_LEAK = 0.1
@@ -715,6 +724,160 @@ class WarmStartGuard:
         return None
 
 
+def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | None:
+    """The grey content of ``box`` resized to ``size``×``size``, zero mean and unit norm (None
+    if the box is empty or flat)."""
+    import cv2
+
+    h, w = image.shape[:2]
+    x0, y0, x1, y1 = (round(float(v)) for v in box)
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    crop = image[y0:y1, x0:x1]
+    grey = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY) if crop.ndim == 3 else crop
+    p = cv2.resize(grey, (size, size), interpolation=cv2.INTER_AREA).astype(float).ravel()
+    p -= p.mean()
+    norm = float(np.linalg.norm(p))
+    return p / norm if norm > 1e-9 else None
+
+
+class RedetectionPolicy:
+    """When :func:`track_video` runs the face detector, and where it looks for the face otherwise.
+
+    A frame is detected (scanned for faces) when
+
+    1. no face was found or tracked in the previous frame (also the first frame);
+    2. ``every`` frames have passed since the last detection (``every = 1``: every frame);
+    3. the box from the previous frame's landmarks leaves the frame;
+    4. the content of that box changed: the normalised cross-correlation of its grey content
+       (``patch`` × ``patch`` pixels) with the previous frame's is below ``min_similarity``
+       (a face that jumped; the shape predictor would put a face into any box).
+
+    Otherwise the box is the previous landmarks' bounding box mapped as the last detection's
+    box sat around its landmarks (so the shape predictor sees a box like the detector's), and
+    only the landmarks are placed in it. A tracked frame whose fit is suspect (:meth:`lost`:
+    relative fit error ``rmse / ρ`` above ``error_factor`` × the median of the last ``history``
+    frames plus ``error_slack``, or the warm start rejected) is detected again at once.
+
+    Parameters
+    ----------
+    every : int
+        Frames from one detection to the next (>= 1).
+    min_similarity, error_factor, error_slack : float
+    history, patch : int
+    """
+
+    def __init__(self, every: int = DETECT_EVERY_DEFAULT, min_similarity: float = 0.5, error_factor: float = 2.0,
+                 error_slack: float = 0.01, history: int = 10, patch: int = 24):
+        if isinstance(every, bool) or not float(every).is_integer() or int(every) < 1:
+            raise InputError(f"detect_every must be an integer of at least 1, got {every!r}", param="detect_every")
+        self.every, self.min_similarity = int(every), float(min_similarity)
+        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
+        self.history, self.patch = int(history), int(patch)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the face (the next frame is detected)."""
+        self._last_detection: int | None = None
+        self._box: tuple[float, float, float, float] | None = None
+        self._relation: np.ndarray | None = None
+        self._reference: np.ndarray | None = None
+        self._errors: list[float] = []
+
+    def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
+                                                                    str | None]:
+        """Where to place the landmarks of frame ``index``, or why to detect it.
+
+        Parameters
+        ----------
+        index : int
+            Frame index.
+        image : ndarray
+            The frame (``HxWx3`` BGR).
+
+        Returns
+        -------
+        box : tuple of 4 float or None
+            The face box to place the landmarks in; None: detect the frame.
+        lost : str or None
+            Why the face is taken to be lost (the frame is then detected ahead of the
+            schedule): ``'box leaving the frame'`` or ``'box content changed'``; None when the
+            frame is tracked or its detection is due (no face before, or ``every`` frames
+            since the last detection).
+        """
+        if self._box is None or self._last_detection is None or index - self._last_detection >= self.every:
+            return None, None
+        h, w = image.shape[:2]
+        x0, y0, x1, y1 = self._box
+        if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+            return None, "box leaving the frame"
+        now = _patch(image, self._box, self.patch)
+        if now is None or self._reference is None or float(now @ self._reference) < self.min_similarity:
+            return None, "box content changed"
+        return self._box, None
+
+    def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
+        """Why a tracked frame's fit is not trusted (it is then detected), or None.
+
+        Parameters
+        ----------
+        face : FaceFit or None
+            The tracked frame's face.
+        rejected : str or None
+            The :class:`WarmStartGuard`'s reason, when it rejected the warm start.
+
+        Returns
+        -------
+        str or None
+            ``'no face'``, ``'warm start rejected'``, ``'fit error'``, ``'not finite'`` or None.
+        """
+        if face is None:
+            return "no face"
+        if rejected is not None:
+            return "warm start rejected"
+        err = self._relative_error(face)
+        if err is None:
+            return "not finite"
+        if self._errors and err > self.error_factor * float(np.median(self._errors)) + self.error_slack:
+            return "fit error"
+        return None
+
+    def record(self, index: int, image: np.ndarray, face: FaceFit | None, detected: bool) -> None:
+        """Remember frame ``index``'s face: its box for the next frame, the box's content, its error.
+
+        Parameters
+        ----------
+        index : int
+        image : ndarray
+        face : FaceFit or None
+            None: no face (the next frame is detected).
+        detected : bool
+            Whether the frame was detected (its box then sets the box-to-landmarks relation).
+        """
+        if face is None:
+            self.reset()
+            return
+        lb = np.asarray(_landmarks_box(face.landmarks), dtype=float)
+        size = np.maximum(lb[2:] - lb[:2], 1e-9)
+        if detected or self._relation is None:
+            self._last_detection = index
+            self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
+        self._box = _float_box(np.tile(lb[:2], 2) + self._relation * np.tile(size, 2))
+        self._reference = _patch(image, self._box, self.patch)
+        err = self._relative_error(face)
+        if err is not None:
+            self._errors = (self._errors + [err])[-self.history:]
+
+    @staticmethod
+    def _relative_error(face: FaceFit) -> float | None:
+        r = face.result
+        rho = _feature_radius(r.mesh.landmarks)
+        if not (rho > 0 and math.isfinite(r.reprojection_rmse_px)):
+            return None
+        return r.reprojection_rmse_px / rho
+
+
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
                 fixed_shape: np.ndarray | None, fitters: Fitters | None = None) -> ImageFit:
     """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
@@ -729,12 +892,29 @@ def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
                    timing={**fit.timing, "fit": fit.timing["fit"] + t_fit})
 
 
+def _fit_in_box(frame, detector, box: Sequence[float], model: CandideModel, options: FitOptions,
+                start: WarmStart | None, fixed_shape: np.ndarray | None, fitters: Fitters) -> ImageFit:
+    """Fit the face whose box is known: landmarks by ``detector.landmarks_in``, no detection."""
+    t0 = time.perf_counter()
+    det = detector.landmarks_in(frame, box)
+    t_lm = time.perf_counter() - t0
+    det_timing = getattr(detector, "last_timing", None) or {}
+    t_lm = det_timing.get("landmarks", t_lm)
+    fit = fit_image(frame, None, landmarks=det.landmarks, scheme=det.scheme, model=model, options=options,
+                    initial=start, fixed_shape=fixed_shape, fitters=fitters)
+    face = replace(fit.faces[0], box=_float_box(det.box), confidence=None, source="tracker",
+                   timing={**fit.faces[0].timing, "detection": None, "landmarks": t_lm})
+    return replace(fit, faces=(face,), timing={**fit.timing, "detection": None, "landmarks": t_lm,
+                                               "total": fit.timing["total"] + t_lm})
+
+
 def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       previous: FitResult | None, guard: WarmStartGuard | None,
                       fixed_shape: np.ndarray | None = None,
                       leak: float = WARM_START_LEAK,
                       min_score: float | None = None,
-                      fitters: Fitters | None = None) -> tuple[ImageFit, bool, str | None]:
+                      fitters: Fitters | None = None,
+                      box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
 
     Parameters
@@ -752,6 +932,11 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
         See :func:`warm_start_point`.
     min_score, fitters : optional
         As for :func:`fit_image`.
+    box : sequence of 4 float, optional
+        Track instead of detecting: the face is in this box ``(x0, y0, x1, y1)`` and only its
+        landmarks are placed, by ``detector.landmarks_in`` (a
+        :class:`candidefit.photo.detect.BoxLandmarker`); the face's ``box`` is this box, its
+        ``confidence`` None and its ``source`` ``'tracker'``.
 
     Returns
     -------
@@ -763,8 +948,11 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     """
     start = warm_start_point(previous, leak) if previous is not None else None
     fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
-    fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
-                    min_score=min_score, fitters=fitters)
+    if box is None:
+        fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
+                        min_score=min_score, fitters=fitters)
+    else:
+        fit = _fit_in_box(frame, detector, box, model, options, start, fixed_shape, fitters)
     if not fit.faces:
         return fit, False, None
     if start is None:
@@ -779,22 +967,24 @@ def table_columns(model: CandideModel) -> list[str]:
     """Column names of the per-frame table, in order."""
     return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
              "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
-             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start"]
+             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start", "detected"]
             + [f"shape:{n}" for n in model.shape_unit_names]
             + [f"animation:{n}" for n in model.animation_unit_names])
 
 
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
               shape: np.ndarray | None = None, animation: np.ndarray | None = None,
-              shape_fixed: bool = False, warm_start: bool = False) -> dict[str, Any]:
+              shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
     """One row of the per-frame table (NaN where no face was found).
 
     ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions);
-    ``warm_start`` says whether the fit is the warm-started one (False: fitted cold).
+    ``warm_start`` says whether the fit is the warm-started one (False: fitted cold);
+    ``detected`` whether the frame was scanned by the face detector (0: its landmarks were
+    placed in the box from the previous frame's, :class:`RedetectionPolicy`).
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
-               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start))
+               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=int(bool(detected)))
     if face is None:
         row["e_flip"] = None
         return row
@@ -907,6 +1097,14 @@ class TrackResult:
         False for a run interrupted before the end (its table is the ``.partial`` set).
     interrupted : int or None
         The signal number that interrupted the run (``signal.SIGINT``, ``signal.SIGTERM``).
+    redetected : list of (int, str)
+        Frames detected ahead of the schedule because the face was taken to be lost
+        (:meth:`RedetectionPolicy.tracking_box`, :meth:`RedetectionPolicy.lost`), with the reason.
+    timing : dict
+        Seconds spent per stage over all frames: ``detection``, ``landmarks``, ``fit``,
+        ``total`` (wall time of the frame loop, decoding and writing included).
+    detect_every : int
+        The detection interval used (1 when the detector cannot place landmarks in a box).
     """
 
     rows: list
@@ -917,6 +1115,9 @@ class TrackResult:
     warm_start_rejected: list = field(default_factory=list)
     complete: bool = True
     interrupted: int | None = None
+    redetected: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+    detect_every: int = 1
 
     @property
     def n_frames(self) -> int:
@@ -927,14 +1128,22 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold), ``complete``,
-        ``interrupted_by``, shared shape, files, warnings."""
+        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold;
+        ``frames_detected``: frames scanned by the face detector), ``complete``,
+        ``interrupted_by``, shared shape, per-stage ``timing`` (seconds and frames per second),
+        files, warnings."""
+        n = self.n_frames
+        fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
         return to_jsonable({"frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
                        "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
                        "warm_start_rejected": len(self.warm_start_rejected),
                        "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
+                       "detect_every": self.detect_every,
+                       "frames_detected": sum(1 for r in self.rows if r.get("detected")),
+                       "redetected_frames": [k for k, _ in self.redetected],
+                       "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": None if self.shape is None else self.shape,
                        "files": self.files, "warnings": self.warnings})
 
@@ -956,6 +1165,7 @@ def track_video(
     name: str | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
     min_score: float | None = None,
+    detect_every: int = DETECT_EVERY_DEFAULT,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -971,6 +1181,9 @@ def track_video(
     ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
     the table and the overlay (``e_flip`` and the error are those of the unsmoothed fit).
     Frames without a face get a row with ``face_found`` false, and the plain frame in the video.
+    The face detector scans a frame only when :class:`RedetectionPolicy` says so (every
+    ``detect_every`` frames, and at once when the face is lost); in between, the landmarks are
+    placed in the box from the previous frame's (``detected`` 0 in the row).
 
     Parameters
     ----------
@@ -1002,6 +1215,10 @@ def track_video(
         Lowest detector score of a face (:func:`fit_image`).
     name : str, optional
         Output name (default the video's stem, see :func:`output_name`).
+    detect_every : int
+        Frames from one face detection to the next while the face is tracked
+        (:data:`DETECT_EVERY_DEFAULT`; 1: every frame is detected). A detector without
+        ``landmarks_in`` (:class:`candidefit.photo.detect.BoxLandmarker`) detects every frame.
 
     Returns
     -------
@@ -1031,6 +1248,11 @@ def track_video(
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
                          param="progress")
     smoother = ExponentialSmoother(smooth) if smooth is not None else None
+    from candidefit.photo.detect import BoxLandmarker
+
+    policy = RedetectionPolicy(detect_every)
+    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
+        policy = RedetectionPolicy(1)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
@@ -1046,6 +1268,9 @@ def track_video(
         guard = WarmStartGuard()
         fitters = Fitters(model)  # one precomputed setup for all frames
         rejected: list[tuple[int, str]] = []
+        redetected: list[tuple[int, str]] = []
+        stages = {"detection": 0.0, "landmarks": 0.0, "fit": 0.0, "total": 0.0}
+        t_start = time.perf_counter()
         fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                        previous=[f"{stem}_track.partial.json"])
         writer = VideoOverlayWriter(fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False) if write_video else None
@@ -1059,9 +1284,9 @@ def track_video(
             for index, t_s, frame in frames:
                 if max_frames is not None and index >= max_frames:
                     break
-                fit, warm, reason = fit_tracked_frame(frame, detector, model, opts,
-                                                      previous if warm_start else None, guard, fixed_shape,
-                                                      min_score=min_score, fitters=fitters)
+                fit, warm, reason, detected = _track_frame(
+                    index, frame, detector, policy, model, opts, previous if warm_start else None, guard,
+                    fixed_shape, min_score, fitters, stages, redetected)
                 face = fit.faces[0] if fit.faces else None
                 previous = face.result if face is not None else None
                 if reason is not None:
@@ -1078,13 +1303,14 @@ def track_video(
                 elif smoother is not None:
                     smoother.reset()
                 rows.append(frame_row(model, index, t_s, face, None, animation,
-                                      shape_fixed=fixed_shape is not None, warm_start=warm))
+                                      shape_fixed=fixed_shape is not None, warm_start=warm, detected=detected))
                 if writer is not None:
                     writer.write(_frame_overlay(frame, face, model, animation))
                 if on_frame is not None:
                     on_frame(index, face)
                 if share_shape and fixed_shape is None and len(shapes) >= settle_frames:
                     fixed_shape = np.median(np.array(shapes), axis=0)
+                stages["total"] = time.perf_counter() - t_start
                 if progress is not None:
                     progress(len(rows), expected)
         except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
@@ -1098,17 +1324,52 @@ def track_video(
             raise
         finally:
             frames.close()
+        extra = {"redetected": redetected, "timing": stages, "detect_every": policy.every}
         try:
             return _commit_track(fset, writer, video, stem, rows, columns, fixed_shape, wlist, rejected,
-                                 interrupted)
+                                 interrupted, extra)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or fset.committed:
                 raise
             fset.discard()
             return _commit_track(fset, None, video, stem, rows, columns, fixed_shape, wlist, rejected,
-                                 getattr(exc, "signum", int(signal.SIGINT)))
+                                 getattr(exc, "signum", int(signal.SIGINT)), extra)
         finally:
             fset.discard()
+
+
+def _track_frame(index: int, frame: np.ndarray, detector, policy: RedetectionPolicy, model: CandideModel,
+                 options: FitOptions, previous: FitResult | None, guard: WarmStartGuard,
+                 fixed_shape: np.ndarray | None, min_score: float | None, fitters: Fitters,
+                 stages: dict[str, float], redetected: list) -> tuple[ImageFit, bool, str | None, bool]:
+    """One frame of :func:`track_video`: tracked in the policy's box, or detected (also when the
+    tracked fit is lost, which is appended to ``redetected``); the stage seconds are added to
+    ``stages`` and the policy records the frame; a detection ahead of the schedule is appended
+    to ``redetected`` with its reason. Returns :func:`fit_tracked_frame`'s three
+    values and whether the frame was detected."""
+    box, lost = policy.tracking_box(index, frame)
+    if lost is not None:
+        redetected.append((index, lost))
+    if box is not None:
+        fit, warm, reason = fit_tracked_frame(frame, detector, model, options, previous, guard, fixed_shape,
+                                              fitters=fitters, box=box)
+        _add_timing(stages, fit.timing)
+        lost = policy.lost(fit.faces[0] if fit.faces else None, reason)
+        if lost is None:
+            policy.record(index, frame, fit.faces[0], detected=False)
+            return fit, warm, reason, False
+        redetected.append((index, lost))
+    fit, warm, reason = fit_tracked_frame(frame, detector, model, options, previous, guard, fixed_shape,
+                                          min_score=min_score, fitters=fitters)
+    _add_timing(stages, fit.timing)
+    policy.record(index, frame, fit.faces[0] if fit.faces else None, detected=True)
+    return fit, warm, reason, True
+
+
+def _add_timing(stages: dict[str, float], timing: dict) -> None:
+    """Add a frame's ``detection``, ``landmarks`` and ``fit`` seconds (None: not run) to ``stages``."""
+    for k in ("detection", "landmarks", "fit"):
+        stages[k] += timing.get(k) or 0.0
 
 
 def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
@@ -1126,7 +1387,8 @@ _PARTIAL_FILES = r"_track\.partial\.(csv|parquet)"
 
 
 def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, columns: list,
-                  shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None) -> TrackResult:
+                  shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None,
+                  extra: dict | None = None) -> TrackResult:
     """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
     ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
     or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
@@ -1139,7 +1401,7 @@ def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, col
         fset.discard()  # the overlay video of the frames done is not kept
         if not rows:
             return TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
-                               complete=False, interrupted=interrupted)
+                               complete=False, interrupted=interrupted, **(extra or {}))
         target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
         base = f"{stem}_track.partial"
     else:
@@ -1154,7 +1416,7 @@ def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, col
         files["table"] = [str(out_dir / n) for n in names]
         files["json"] = str(out_dir / target.manifest)
         result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
-                             complete=not partial, interrupted=interrupted)
+                             complete=not partial, interrupted=interrupted, **(extra or {}))
         doc = {"video": str(video), **result.summary()}
         doc.pop("files")
         doc["outputs"] = {**files, "files": target.listing()}
