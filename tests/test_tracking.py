@@ -1,5 +1,6 @@
 """Tracking that cannot run away: warm-started fits on videos of known motion against cold
-per-frame fits, and the warm-start guard (candidefit.photo.pipeline.WarmStartGuard)."""
+per-frame fits, the warm-start guard (candidefit.photo.pipeline.WarmStartGuard), and the
+detection every N frames with the landmarks tracked in between (RedetectionPolicy)."""
 
 from __future__ import annotations
 
@@ -8,14 +9,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from candidefit.errors import InputError
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.rotations import rotation_from_euler
 from candidefit.io.landmarks import read_landmarks
 from candidefit.photo.detect import Detection, landmarks_box
 from candidefit.photo.pipeline import (
+    DETECT_EVERY_DEFAULT,
     WARM_START_LEAK,
     FaceFit,
+    RedetectionPolicy,
     WarmStartGuard,
     fit_image,
     fit_tracked_frame,
@@ -28,6 +32,8 @@ from videos import (
     PHOTOS,
     CachingDetector,
     applied_roll,
+    face_photo,
+    jump_clip,
     known_motion_videos,
     shifted_clip,
     write_video,
@@ -356,3 +362,180 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     old, _ = _track_landmarks(seq, model, size, old_warm_start=True)
     assert np.abs(old[:, :3] - C[:, :3]).max() > 2 * POSE_TOLERANCE_DEG  # the test can see a drift
     assert old[:, 3].max() > 3 * C[:, 3].max()
+
+
+# --------------------------------------------------------------------------- detection every N frames
+
+
+class _CountingBoxDetector(_FixedDetector):
+    """The same face in every image, by ``detect`` or by ``landmarks_in`` (both calls counted)."""
+
+    def __init__(self, landmarks):
+        super().__init__(landmarks)
+        self.detected: list[int] = []
+        self.placed = 0
+
+    def detect(self, image):
+        self.detected.append(self.placed + len(self.detected))  # the frame index
+        return super().detect(image)
+
+    def landmarks_in(self, image, box):
+        self.placed += 1
+        return Detection(tuple(box), self.landmarks, "ibug68", float("nan"))
+
+
+def _textured_frames(n: int, jump_at: int | None = None) -> list:
+    """``n`` equal frames of seeded noise (1280×1024), rolled 300 px from ``jump_at`` on."""
+    base = np.random.default_rng(1).integers(0, 256, (1024, 1280, 3), dtype=np.uint8)
+    return [base if jump_at is None or k < jump_at else np.roll(base, 300, axis=1) for k in range(n)]
+
+
+def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tmp_path):
+    """detect_every=4 on a still face: the detector runs on frames 0, 4, 8 and nowhere else; the
+    other frames place the landmarks in the box; the table and the summary say which were which."""
+    pytest.importorskip("cv2")
+    clip = write_video(_textured_frames(10), tmp_path / "still.avi")
+    det = _CountingBoxDetector(annotated_face.landmarks)
+    res = track_video(clip, det, tmp_path / "every4", model=model, write_video=False, detect_every=4)
+    assert det.detected == [0, 4, 8] and det.placed == 7
+    assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
+    s = res.summary()
+    assert (s["detect_every"], s["frames_detected"], s["redetected_frames"], s["frames_with_face"]) == (4, 3, [], 10)
+    assert all(r["warm_start"] for r in res.rows[1:]) and res.warm_start_rejected == []
+    assert set(s["timing"]["seconds"]) == {"detection", "landmarks", "fit", "total"}
+    assert s["timing"]["frames_per_second"]["total"] > 0
+    # tracked frames carry the detection's box, no score
+    assert [r["box_x0"] for r in res.rows] == [res.rows[0]["box_x0"]] * 10
+    assert all(np.isnan(r["confidence"]) for r in res.rows if not r["detected"])
+    # every frame the same landmarks: the poses are those of detect_every=1, which never tracks
+    det1 = _CountingBoxDetector(annotated_face.landmarks)
+    every1 = track_video(clip, det1, tmp_path / "every1", model=model, write_video=False, detect_every=1)
+    assert det1.detected == list(range(10)) and det1.placed == 0
+    assert every1.summary()["frames_detected"] == 10
+    np.testing.assert_allclose(_poses(res), _poses(every1), atol=1e-9)
+    # a detector that cannot place landmarks in a box detects every frame whatever detect_every says
+    plain = track_video(clip, _FixedDetector(annotated_face.landmarks), tmp_path / "plain", model=model,
+                        write_video=False, detect_every=4)
+    assert plain.summary()["frames_detected"] == 10 and plain.summary()["detect_every"] == 1
+
+
+def test_jumping_face_is_redetected_on_the_jump_frame(annotated_face, model, tmp_path):
+    """The frame content jumps by 300 px at frame 5: the box from frame 4's landmarks no longer
+    holds what it held, so frame 5 is detected at once (not at 30), then tracked again."""
+    pytest.importorskip("cv2")
+    clip = write_video(_textured_frames(9, jump_at=5), tmp_path / "jump.avi")
+    det = _CountingBoxDetector(annotated_face.landmarks)
+    res = track_video(clip, det, tmp_path / "out", model=model, write_video=False, detect_every=30)
+    assert det.detected == [0, 5]
+    assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 0, 1, 0, 0, 0]
+    assert res.redetected == [(5, "box content changed")]
+    assert res.summary()["redetected_frames"] == [5]
+
+
+def test_redetection_rule_lost_face_box_leaving_and_schedule(annotated_face):
+    """RedetectionPolicy on its own: the schedule, a box leaving the frame, a fit error jump, a
+    rejected warm start, a frame without a face; bad ``every`` refused naming the parameter."""
+    image = np.random.default_rng(2).integers(0, 256, (1024, 1280, 3), dtype=np.uint8)
+    policy = RedetectionPolicy(every=3)
+    assert policy.tracking_box(0, image) == (None, None)  # no face yet: detect (on schedule)
+    policy.record(0, image, annotated_face, detected=True)
+    box, lost = policy.tracking_box(1, image)
+    assert lost is None and box == pytest.approx(annotated_face.box)  # the detection's box again
+    assert policy.tracking_box(3, image) == (None, None)  # 3 frames since the detection: due
+    x1 = int(annotated_face.box[2])
+    assert policy.tracking_box(1, image[:, : x1 - 5]) == (None, "box leaving the frame")
+    assert policy.lost(annotated_face, None) is None
+    r = annotated_face.result
+    worse = replace(r, diagnostics=replace(r.diagnostics, reprojection_rmse_px=r.reprojection_rmse_px * 3.0))
+    assert policy.lost(replace(annotated_face, result=worse), None) == "fit error"
+    assert policy.lost(annotated_face, "camera scale") == "warm start rejected"
+    assert policy.lost(None, None) == "no face"
+    policy.record(1, image, None, detected=False)  # no face: the next frame is detected
+    assert policy.tracking_box(2, image) == (None, None)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(InputError, match="detect_every must be an integer of at least 1") as exc:
+            RedetectionPolicy(every=bad)
+        assert exc.value.param == "detect_every"
+    assert RedetectionPolicy().every == DETECT_EVERY_DEFAULT
+
+
+@pytest.mark.slow
+def test_dlib_jump_is_redetected_and_tracks_like_per_frame_detection(shared_dir, model, tmp_path):
+    """The real detector on image_0010 (480 px wide) jumping 100 px at frame 6: detected on frames
+    0 and 6 only, the box follows the jump, and every pose is within 1° of detecting every frame."""
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector
+
+    det = DlibDetector(upsample=0)
+    img, box, _ = face_photo(shared_dir / "images", "image_0010.png", det)
+    clip = jump_clip(img, 12, 6, tmp_path / "jump.avi")
+    res = track_video(clip, det, tmp_path / "n30", model=model, write_video=False, detect_every=30)
+    every1 = track_video(clip, det, tmp_path / "n1", model=model, write_video=False, detect_every=1)
+    assert [r["detected"] for r in res.rows] == [1] + [0] * 5 + [1] + [0] * 5
+    assert res.redetected == [(6, "box content changed")]
+    assert res.n_found == every1.n_found == 12
+    x0 = [r["box_x0"] for r in res.rows]
+    assert x0[:6] == [box[0]] * 6 and x0[6:] == pytest.approx([box[0] + 100] * 6, abs=3)
+    assert np.abs(_poses(res) - _poses(every1)).max() <= 1.0
+
+
+@pytest.fixture(scope="module")
+def tracked_every10(shared_dir, model, tmp_path_factory):
+    """The known-motion videos of ``tracked`` (the same frames) tracked with detect_every=10:
+    ``{(photo, motion): TrackResult}``."""
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector
+
+    detector = DlibDetector(upsample=0)
+    tmp = tmp_path_factory.mktemp("every10")
+    return {(photo, motion): track_video(video, detector, tmp / "out", model=model, write_video=False,
+                                         detect_every=10)
+            for photo, motion, video, _, _ in known_motion_videos(shared_dir / "images", detector, tmp)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("photo", PHOTOS)
+@pytest.mark.parametrize("motion", MOTIONS)
+def test_detect_every_10_tracks_like_per_frame_detection(tracked, tracked_every10, photo, motion):
+    """detect_every=10 on the known-motion videos: detected on frames 0, 10, 20, 30 only; the pose
+    on average within 1.1° of per-frame detection (per angle; at most 4.5° on a frame), and no
+    farther from the truth (a still photo moved in 2D: constant yaw and pitch) than per-frame
+    detection is, give or take 1°. The per-frame detections themselves jitter: dlib's landmarks
+    are whole pixels and one pixel moves the pitch by up to a degree (docs/tracking.md)."""
+    every1, res = tracked[photo, motion][0], tracked_every10[photo, motion]
+    assert [r["detected"] for r in res.rows] == ([1] + [0] * 9) * 4
+    assert res.redetected == [] and res.warm_start_rejected == [] and res.n_found == N_FRAMES
+    diff = np.abs(_poses(res) - _poses(every1))
+    assert np.all(diff.mean(axis=0) <= 1.1) and diff.max() <= 4.5, (diff.mean(axis=0), diff.max(axis=0))
+    spread = [np.abs(p[:, :2] - np.median(p[:, :2], axis=0)).max(axis=0) for p in (_poses(every1), _poses(res))]
+    assert np.all(spread[1] <= spread[0] + 1.0), spread
+    if motion == "static":  # the box holds still: the very landmarks of per-frame detection
+        assert diff.max() == 0.0
+
+
+@pytest.mark.slow
+def test_cli_track_detect_every(shared_dir, tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    import csv
+    import json
+
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    clip = shifted_clip(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), 5, tmp_path / "c.avi")
+    for flag, detected in (([], 1), (["--detect-every", "2"], 3), (["--detect-every", "1"], 5)):
+        out = tmp_path / f"o{detected}"
+        r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--json", "--no-video", *flag])
+        assert r.exit_code == 0, r.output
+        summary = json.loads(r.stdout)
+        assert (summary["frames_with_face"], summary["frames_detected"]) == (5, detected)
+        assert summary["detect_every"] == (int(flag[1]) if flag else DETECT_EVERY_DEFAULT)  # the CLI's default
+        with open(out / "c_track.csv", newline="") as fh:
+            assert sum(int(row["detected"]) for row in csv.DictReader(fh)) == detected
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bad"), "--detect-every", "0"])
+    assert r.exit_code == 2 and "Invalid value for '--detect-every'" in r.stderr, r.stderr

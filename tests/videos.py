@@ -1,7 +1,8 @@
 """Videos of known motion for the tracking tests (tests/test_tracking.py) and the figures of
 docs/tracking.md (tests/track_figures.py): a shared photo moved by a known 2D motion about
-its face, written as a Motion-JPEG AVI, and a detector wrapper that runs dlib once per
-distinct frame. Not a test module (pytest collects ``test_*.py`` only)."""
+its face, written as a Motion-JPEG AVI (also a face that jumps, and the full-size slow roll of
+the detection-interval figures), and a detector wrapper that runs dlib once per distinct frame.
+Not a test module (pytest collects ``test_*.py`` only)."""
 
 from __future__ import annotations
 
@@ -133,6 +134,48 @@ def shifted_clip(image: np.ndarray, n: int, path: Path, step_px: int = 2) -> Pat
     Path
     """
     return write_video([np.roll(image, step_px * k, axis=1) for k in range(n)], path)
+
+
+def jump_clip(image: np.ndarray, n: int, jump_at: int, path: Path, jump_px: int = 100) -> Path:
+    """A clip of ``n`` frames of ``image`` standing still, rolled ``jump_px`` px to the right from
+    frame ``jump_at`` on (a face that jumps between two frames).
+
+    Parameters
+    ----------
+    image : ndarray (H, W, 3)
+    n, jump_at : int
+    path : Path
+    jump_px : int
+
+    Returns
+    -------
+    Path
+    """
+    return write_video([image if k < jump_at else np.roll(image, jump_px, axis=1) for k in range(n)], path)
+
+
+def slow_roll_clip(images: Path, detector, path: Path, photo: str = "image_0010.png", n: int = 60,
+                   step_deg: float = 0.25) -> Path:
+    """The clip of the detection-interval figures (docs/tracking.md): a shared photo at full size
+    (image_0010.png is 1280×1024) rotated about its face by ``step_deg`` per frame.
+
+    Parameters
+    ----------
+    images : Path
+        The shared ``images`` folder.
+    detector : LandmarkDetector
+        Finds the face whose centre the rotation fixes.
+    path : Path
+    photo : str
+    n : int
+    step_deg : float
+
+    Returns
+    -------
+    Path
+    """
+    img, _, centre = face_photo(images, photo, detector, width=None)
+    return write_video(rotated_frames(img, centre, [step_deg * k for k in range(n)]), path)
 
 
 class CachingDetector:

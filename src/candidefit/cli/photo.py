@@ -407,7 +407,7 @@ def track(
              "--no-warm-start fits every frame cold.",
     ),
     detect_every: int = typer.Option(
-        30, "--detect-every",  # = candidefit.photo.pipeline.DETECT_EVERY_DEFAULT (a test checks)
+        30, "--detect-every", min=1,  # = candidefit.photo.pipeline.DETECT_EVERY_DEFAULT (test_cli_track_detect_every)
         help="Run the face detector every N frames while the face is tracked (at once when it is lost: "
              "it jumped, left the frame, or its fit got worse); in between, only the landmarks are placed "
              "in the box from the previous frame's. 1 = detect every frame.",
@@ -439,8 +439,6 @@ def track(
 
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
-    if detect_every < 1:
-        raise InputError(f"--detect-every must be at least 1, got {detect_every}")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     check_output_dir(output)

@@ -756,7 +756,9 @@ class RedetectionPolicy:
 
     Otherwise the box is the previous landmarks' bounding box mapped as the last detection's
     box sat around its landmarks (so the shape predictor sees a box like the detector's), and
-    only the landmarks are placed in it. A tracked frame whose fit is suspect (:meth:`lost`:
+    only the landmarks are placed in it. A box that would move by at most ``hold`` box widths
+    stays where it is (dlib's landmarks are whole pixels: a box moving by a pixel back and
+    forth on a still face would make them, and the pose, jitter). A tracked frame whose fit is suspect (:meth:`lost`:
     relative fit error ``rmse / ρ`` above ``error_factor`` × the median of the last ``history``
     frames plus ``error_slack``, or the warm start rejected) is detected again at once.
 
@@ -764,17 +766,17 @@ class RedetectionPolicy:
     ----------
     every : int
         Frames from one detection to the next (>= 1).
-    min_similarity, error_factor, error_slack : float
+    min_similarity, error_factor, error_slack, hold : float
     history, patch : int
     """
 
     def __init__(self, every: int = DETECT_EVERY_DEFAULT, min_similarity: float = 0.5, error_factor: float = 2.0,
-                 error_slack: float = 0.01, history: int = 10, patch: int = 24):
+                 error_slack: float = 0.01, history: int = 10, patch: int = 24, hold: float = 0.02):
         if isinstance(every, bool) or not float(every).is_integer() or int(every) < 1:
             raise InputError(f"detect_every must be an integer of at least 1, got {every!r}", param="detect_every")
         self.every, self.min_similarity = int(every), float(min_similarity)
         self.error_factor, self.error_slack = float(error_factor), float(error_slack)
-        self.history, self.patch = int(history), int(patch)
+        self.history, self.patch, self.hold = int(history), int(patch), float(hold)
         self.reset()
 
     def reset(self) -> None:
@@ -863,7 +865,10 @@ class RedetectionPolicy:
         if detected or self._relation is None:
             self._last_detection = index
             self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
-        self._box = _float_box(np.tile(lb[:2], 2) + self._relation * np.tile(size, 2))
+        box = np.tile(lb[:2], 2) + self._relation * np.tile(size, 2)
+        keep = self._box is not None and not detected and \
+            np.abs(box - self._box).max() <= self.hold * (self._box[2] - self._box[0])
+        self._box = _float_box(np.asarray(face.box, dtype=float) if keep or detected else box)
         self._reference = _patch(image, self._box, self.patch)
         err = self._relative_error(face)
         if err is not None:
