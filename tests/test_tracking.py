@@ -404,8 +404,8 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
     assert all(r["warm_start"] for r in res.rows[1:]) and res.warm_start_rejected == []
     assert set(s["timing"]["seconds"]) == {"detection", "landmarks", "fit", "total"}
     assert s["timing"]["frames_per_second"]["total"] > 0
-    # tracked frames carry the detection's box, no score
-    assert [r["box_x0"] for r in res.rows] == [res.rows[0]["box_x0"]] * 10
+    # tracked frames: the box of their landmarks as the detection's sat around them, no score
+    assert [r["box_x0"] for r in res.rows] == pytest.approx([res.rows[0]["box_x0"]] * 10, abs=1e-9)
     assert all(np.isnan(r["confidence"]) for r in res.rows if not r["detected"])
     # every frame the same landmarks: the poses are those of detect_every=1, which never tracks
     det1 = _CountingBoxDetector(annotated_face.landmarks)
@@ -476,7 +476,7 @@ def test_dlib_jump_is_redetected_and_tracks_like_per_frame_detection(shared_dir,
     assert res.redetected == [(6, "box content changed")]
     assert res.n_found == every1.n_found == 12
     x0 = [r["box_x0"] for r in res.rows]
-    assert x0[:6] == [box[0]] * 6 and x0[6:] == pytest.approx([box[0] + 100] * 6, abs=3)
+    assert x0[:6] == pytest.approx([box[0]] * 6, abs=1e-6) and x0[6:] == pytest.approx([box[0] + 100] * 6, abs=3)
     assert np.abs(_poses(res) - _poses(every1)).max() <= 1.0
 
 

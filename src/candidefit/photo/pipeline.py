@@ -756,7 +756,8 @@ class RedetectionPolicy:
 
     Otherwise the box is the previous landmarks' bounding box mapped as the last detection's
     box sat around its landmarks (so the shape predictor sees a box like the detector's), and
-    only the landmarks are placed in it. A box that would move by at most ``hold`` box widths
+    only the landmarks are placed in it (the face's box in the table is that of its own
+    landmarks, :meth:`face_box`). A box that would move by at most ``hold`` box widths
     stays where it is (dlib's landmarks are whole pixels: a box moving by a pixel back and
     forth on a still face would make them, and the pose, jitter). A tracked frame whose fit is suspect (:meth:`lost`:
     relative fit error ``rmse / ρ`` above ``error_factor`` × the median of the last ``history``
@@ -860,19 +861,39 @@ class RedetectionPolicy:
         if face is None:
             self.reset()
             return
-        lb = np.asarray(_landmarks_box(face.landmarks), dtype=float)
-        size = np.maximum(lb[2:] - lb[:2], 1e-9)
         if detected or self._relation is None:
+            lb = np.asarray(_landmarks_box(face.landmarks), dtype=float)
+            size = np.maximum(lb[2:] - lb[:2], 1e-9)
             self._last_detection = index
             self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
-        box = np.tile(lb[:2], 2) + self._relation * np.tile(size, 2)
-        keep = self._box is not None and not detected and \
-            np.abs(box - self._box).max() <= self.hold * (self._box[2] - self._box[0])
-        self._box = _float_box(np.asarray(face.box, dtype=float) if keep or detected else box)
+            self._box = _float_box(face.box)
+        else:
+            box = np.asarray(self.face_box(face.landmarks))
+            if self._box is None or np.abs(box - self._box).max() > self.hold * (self._box[2] - self._box[0]):
+                self._box = _float_box(box)
         self._reference = _patch(image, self._box, self.patch)
         err = self._relative_error(face)
         if err is not None:
             self._errors = (self._errors + [err])[-self.history:]
+
+    def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
+        """The box of a tracked face: the landmarks' bounding box mapped as the last detection's
+        box sat around its landmarks (the landmarks' own box before any detection).
+
+        Parameters
+        ----------
+        landmarks : ndarray, shape (N, 2)
+
+        Returns
+        -------
+        tuple of 4 float
+            ``(x0, y0, x1, y1)``.
+        """
+        lb = np.asarray(_landmarks_box(landmarks), dtype=float)
+        if self._relation is None:
+            return _float_box(lb)
+        size = np.maximum(lb[2:] - lb[:2], 1e-9)
+        return _float_box(np.tile(lb[:2], 2) + self._relation * np.tile(size, 2))
 
     @staticmethod
     def _relative_error(face: FaceFit) -> float | None:
@@ -1360,9 +1381,10 @@ def _track_frame(index: int, frame: np.ndarray, detector, policy: RedetectionPol
                                               fitters=fitters, box=box)
         _add_timing(stages, fit.timing)
         lost = policy.lost(fit.faces[0] if fit.faces else None, reason)
-        if lost is None:
-            policy.record(index, frame, fit.faces[0], detected=False)
-            return fit, warm, reason, False
+        if lost is None:  # the table's box: this frame's face, not the box the landmarks were placed in
+            face = replace(fit.faces[0], box=policy.face_box(fit.faces[0].landmarks))
+            policy.record(index, frame, face, detected=False)
+            return replace(fit, faces=(face,)), warm, reason, False
         redetected.append((index, lost))
     fit, warm, reason = fit_tracked_frame(frame, detector, model, options, previous, guard, fixed_shape,
                                           min_score=min_score, fitters=fitters)
