@@ -435,6 +435,7 @@ def test_jumping_face_is_redetected_on_the_jump_frame(annotated_face, model, tmp
 def test_redetection_rule_lost_face_box_leaving_and_schedule(annotated_face):
     """RedetectionPolicy on its own: the schedule, a box leaving the frame, a fit error jump, a
     rejected warm start, a frame without a face; bad ``every`` refused naming the parameter."""
+    pytest.importorskip("cv2")  # the box's content is compared with OpenCV
     image = np.random.default_rng(2).integers(0, 256, (1024, 1280, 3), dtype=np.uint8)
     policy = RedetectionPolicy(every=3)
     assert policy.tracking_box(0, image) == (None, None)  # no face yet: detect (on schedule)
