@@ -384,8 +384,7 @@ class Fitters:
         if not isinstance(scheme, LandmarkScheme):
             scheme = get_scheme(scheme, self.model)
         opts = merge_options(options, overrides)
-        key = (scheme.name, scheme.n_points, tuple(np.asarray(scheme.point_indices).tolist()),
-               tuple(np.asarray(scheme.vertex_indices).tolist()), tuple(np.asarray(scheme.contour).tolist()), opts)
+        key = (scheme, opts)  # a scheme hashes and compares by its content (LandmarkScheme.fingerprint)
         fitter = self._fitters.get(key)
         if fitter is None:
             fitter = self._fitters[key] = Fitter(self.model, scheme, opts)

@@ -37,7 +37,7 @@ from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.fit.checks import WARNING_CODES, FitWarning, numeric_warnings, pose_checks
 from candidefit.geometry.cameras import Camera, PinholeCamera, camera_from_dict
 from candidefit.io import mesh as mesh_io
-from candidefit.model.candide import CandideModel, _lookup
+from candidefit.model.candide import CandideModel, lookup_unit
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitWarning", "to_jsonable"]
@@ -119,7 +119,7 @@ class FitParameters:
         InputError
             When no shape unit has that name (the message names ``key``).
         """
-        return _lookup(key, self.shape_names, self.shape_ids, "shape unit")
+        return lookup_unit(key, self.shape_names, self.shape_ids, "shape unit")
 
     def animation_index(self, key: str) -> int:
         """Index of the animation unit named ``key`` (``AUV11``, ``FAP 3`` or its full name).
@@ -129,7 +129,7 @@ class FitParameters:
         InputError
             When no animation unit has that name (the message names ``key``).
         """
-        return _lookup(key, self.animation_names, self.animation_ids, "animation unit")
+        return lookup_unit(key, self.animation_names, self.animation_ids, "animation unit")
 
     def __getitem__(self, key: str) -> float:
         """The value of the unit ``key``: an animation unit (``a_i``) or a shape unit (``s_i``)

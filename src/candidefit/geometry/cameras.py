@@ -243,7 +243,7 @@ _CameraT = TypeVar("_CameraT", bound=_GaussNewtonCamera)
 
 
 class _CameraBase:
-    """What the cameras share: :meth:`residuals`, the default :meth:`pose_camera` (none) and
+    """What the cameras share: :meth:`residuals`, the default :meth:`linearize` and :meth:`pose_camera` (none) and
     :meth:`from_dict` by the class's own constructor arguments."""
 
     def residuals(self: Camera, X: Any, x: Any) -> np.ndarray:
@@ -262,6 +262,11 @@ class _CameraBase:
             ``[u_1 - x_1, v_1 - y_1, u_2 - x_2, ...]`` (row-major, as :meth:`linearize`).
         """
         return (self.project(X) - np.asarray(x, dtype=float)).ravel()
+
+    def linearize(self: Camera, X: Any) -> tuple:
+        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)
+        (a camera with a cheaper joint pass overrides it)."""
+        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
 
     def pose_camera(self) -> PinholeCamera | None:
         """The calibrated camera whose pose is the head pose: None (only a pinhole camera is one).
@@ -511,10 +516,6 @@ class WeakPerspectiveCamera(_CameraBase, _GaussNewtonStep, _Rotated):
         """``d x / d X``, shape (..., N, 2, 3)."""
         X = _points(X)
         return np.broadcast_to(self.scale * self.R[:2], X.shape[:-1] + (2, 3)).copy()
-
-    def linearize(self, X: Any):
-        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
-        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
 
     def pose_dict(self) -> dict:
         """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation, scale."""
@@ -822,10 +823,6 @@ class PinholeCamera(_CameraBase, _GaussNewtonStep, _Rotated):
         X = _points(X)
         R = self.R
         return self._dproj(X @ R.T + self.t) @ R
-
-    def linearize(self, X: Any):
-        """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
-        return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
 
     def pose_dict(self) -> dict:
         """JSON-able pose: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation,

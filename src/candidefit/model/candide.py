@@ -18,6 +18,7 @@ __all__ = [
     "CandideModel",
     "deform",
     "fingerprint_of",
+    "lookup_unit",
 ]
 
 
@@ -167,11 +168,11 @@ class CandideModel:
 
     def animation_unit_index(self, name: str) -> int:
         """Index of an animation unit given its name or short id (``AUV11``, ``FAP 3``)."""
-        return _lookup(name, self.animation_unit_names, self.animation_unit_ids, "animation unit", self.path)
+        return lookup_unit(name, self.animation_unit_names, self.animation_unit_ids, "animation unit", self.path)
 
     def shape_unit_index(self, name: str) -> int:
         """Index of a shape unit given its name (case and white space ignored)."""
-        return _lookup(name, self.shape_unit_names, self.shape_unit_ids, "shape unit", self.path)
+        return lookup_unit(name, self.shape_unit_names, self.shape_unit_ids, "shape unit", self.path)
 
     # --- deformation -----------------------------------------------------------------------
     def deform(self, s=None, a=None) -> np.ndarray:
@@ -250,7 +251,9 @@ def _norm(name: str) -> str:
     return re.sub(r"[\s,]+", " ", name).strip().lower()
 
 
-def _lookup(name, names, ids, what, path=None) -> int:
+def lookup_unit(name, names, ids, what, path=None) -> int:
+    """Index of the unit ``name`` (its short id such as ``AUV11`` / ``FAP 3``, or its full name;
+    case and spaces ignored) in ``ids`` or ``names``; InputError naming it (and ``path``) if none."""
     key = _norm(name)
     for seq in (ids, names):
         for i, n in enumerate(seq):
