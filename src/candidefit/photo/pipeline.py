@@ -37,6 +37,7 @@ from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
+from candidefit.io.tables import long_columns
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import (
@@ -990,12 +991,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
 
 
 def table_columns(model: CandideModel) -> list[str]:
-    """Column names of the per-frame table, in order."""
-    return (["frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
-             "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
-             "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start", "detected"]
-            + [f"shape:{n}" for n in model.shape_unit_names]
-            + [f"animation:{n}" for n in model.animation_unit_names])
+    """Column names of the per-frame table, in order (:func:`candidefit.io.tables.long_columns`)."""
+    return long_columns(model)
 
 
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,

@@ -1,0 +1,297 @@
+"""Column names of the per-frame track table: long (the default file), short (stable ids such as
+``pose_Rx``, ``SU0``, ``AUV11``, ``FAP3``) and an OpenFace-style view (``AUxx_r``).
+
+The long names are those of ``*.csv`` written by :func:`candidefit.photo.pipeline.track_video`
+(``yaw_deg``, ``shape:Head height``, ``animation:AUV11 Jaw drop (AU26/27)``); the short table
+carries the same values under :func:`short_column_names`; the OpenFace view
+(:func:`openface_columns`, :func:`openface_row`) recomputes the pose in OpenFace's convention and
+takes the action-unit intensities from the units whose names cite FACS action units
+(:func:`action_units_of`, :func:`action_unit_map`). See ``docs/formats.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
+from candidefit.model.candide import CandideModel
+
+__all__ = [
+    "BASE_COLUMNS",
+    "SHORT_BASE_COLUMNS",
+    "long_columns",
+    "shape_unit_short_ids",
+    "short_column_names",
+    "short_columns",
+    "shorten_row",
+    "action_units_of",
+    "action_unit_map",
+    "openface_columns",
+    "openface_row",
+    "missing_columns",
+    "check_columns",
+]
+
+#: Columns of the long table before the unit columns, in order.
+BASE_COLUMNS = ("frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
+                "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
+                "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start", "detected")
+
+#: Short name of each base column that is renamed (the others keep their name); the values are
+#: the same (degrees for ``pose_R*``; rotation about the model's x, y, z axes: pitch, yaw, roll).
+SHORT_BASE_COLUMNS = {"pitch_deg": "pose_Rx", "yaw_deg": "pose_Ry", "roll_deg": "pose_Rz",
+                      "tx": "pose_Tx", "ty": "pose_Ty", "tz": "pose_Tz"}
+
+#: Columns of the OpenFace view before its ``AUxx_r`` columns.
+OPENFACE_BASE_COLUMNS = ("frame", "timestamp", "confidence", "success",
+                         "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
+
+_AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
+
+
+def long_columns(model: CandideModel) -> list[str]:
+    """Column names of the long (default) per-frame table, in order.
+
+    Parameters
+    ----------
+    model : CandideModel
+
+    Returns
+    -------
+    list of str
+        :data:`BASE_COLUMNS`, then ``shape:<name>`` per shape unit, ``animation:<name>`` per
+        animation unit (file order).
+    """
+    return (list(BASE_COLUMNS) + [f"shape:{n}" for n in model.shape_unit_names]
+            + [f"animation:{n}" for n in model.animation_unit_names])
+
+
+def shape_unit_short_ids(model: CandideModel) -> tuple[str, ...]:
+    """Short ids of the shape units: ``SU0`` … ``SU13``, numbered in file order (CANDIDE-3's
+    shape units carry no number of their own, unlike ``AUV``/``FAP`` animation units).
+
+    Parameters
+    ----------
+    model : CandideModel
+
+    Returns
+    -------
+    tuple of str
+    """
+    return tuple(f"SU{k}" for k in range(model.n_shape_units))
+
+
+def short_column_names(model: CandideModel) -> dict[str, str]:
+    """Long column name -> short column name, for every column of :func:`long_columns` (in order).
+
+    Base columns: :data:`SHORT_BASE_COLUMNS` (``pose_Rx``, ``pose_Tx`` …), the rest unchanged;
+    shape units: :func:`shape_unit_short_ids`; animation units: the model's short ids
+    (``AUV11``, ``FAP3``, :attr:`CandideModel.animation_unit_ids`).
+
+    Parameters
+    ----------
+    model : CandideModel
+
+    Returns
+    -------
+    dict of str to str
+
+    Raises
+    ------
+    InputError
+        Two units of ``model`` share a short id (the short table would lose a column).
+    """
+    names = {c: SHORT_BASE_COLUMNS.get(c, c) for c in BASE_COLUMNS}
+    names.update({f"shape:{n}": s for n, s in zip(model.shape_unit_names, shape_unit_short_ids(model), strict=True)})
+    names.update({f"animation:{n}": s for n, s in zip(model.animation_unit_names, model.animation_unit_ids,
+                                                      strict=True)})
+    short = list(names.values())
+    if len(set(short)) != len(short):
+        dup = sorted({s for s in short if short.count(s) > 1})
+        raise InputError(f"model units share the short ids {', '.join(dup)}", model.path)
+    return names
+
+
+def short_columns(model: CandideModel) -> list[str]:
+    """Column names of the short per-frame table, in the order of :func:`long_columns`."""
+    return list(short_column_names(model).values())
+
+
+def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
+    """A row of the long table under its short column names.
+
+    Parameters
+    ----------
+    row : mapping
+        A row keyed by long column names (:func:`candidefit.photo.pipeline.frame_row`).
+    names : mapping
+        :func:`short_column_names` of the row's model.
+
+    Returns
+    -------
+    dict
+        The same values, keyed by the short names (in the order of ``names``).
+    """
+    return {short: row.get(long) for long, short in names.items()}
+
+
+def action_units_of(name: str) -> tuple[int, ...]:
+    """FACS action units a unit's name cites: ``"AUV11 Jaw drop (AU26/27)"`` -> ``(26, 27)``,
+    ``"AUV3 Brow lowerer (AU4)"`` -> ``(4,)``, a name without ``(AU…)`` -> ``()``.
+
+    Parameters
+    ----------
+    name : str
+        A unit name.
+
+    Returns
+    -------
+    tuple of int
+        In the order written, without repeats.
+    """
+    found: list[int] = []
+    for group in _AU_GROUP.findall(name):
+        for part in group.split("/"):
+            au = int(part)
+            if au not in found:
+                found.append(au)
+    return tuple(found)
+
+
+def action_unit_map(model: CandideModel) -> dict[int, tuple[int, ...]]:
+    """FACS action unit -> indices of the animation units citing it (:func:`action_units_of`).
+
+    The rule of the OpenFace view: a unit citing several AUs gives its value to each of them
+    (``AUV6 Eyes closed (AU42/43/44/45)`` fills ``AU42_r`` … ``AU45_r``); an AU cited by several
+    units is the sum of their values (Eq. 1 is linear in the units).
+
+    Parameters
+    ----------
+    model : CandideModel
+
+    Returns
+    -------
+    dict of int to tuple of int
+        Sorted by AU number; the unit indices in file order.
+    """
+    by_au: dict[int, list[int]] = {}
+    for k, name in enumerate(model.animation_unit_names):
+        for au in action_units_of(name):
+            by_au.setdefault(au, []).append(k)
+    return {au: tuple(by_au[au]) for au in sorted(by_au)}
+
+
+def openface_columns(model: CandideModel) -> list[str]:
+    """Column names of the OpenFace view: :data:`OPENFACE_BASE_COLUMNS`, then ``AUxx_r`` (two
+    digits) per action unit of :func:`action_unit_map`, by AU number."""
+    return list(OPENFACE_BASE_COLUMNS) + [f"AU{au:02d}_r" for au in action_unit_map(model)]
+
+
+def _number(value: Any) -> float:
+    """A table cell as float (NaN for None, empty or NaN)."""
+    if value is None or value == "":
+        return math.nan
+    return float(value)
+
+
+def openface_row(model: CandideModel, row: Mapping[str, Any],
+                 au_map: Mapping[int, Sequence[int]] | None = None) -> dict[str, Any]:
+    """One row of the OpenFace view of a row of the long table.
+
+    ``pose_R*`` are OpenFace's: radians, the Euler angles ``R = R_x R_y R_z`` of the head's
+    rotation in the OpenCV camera frame (x right, y down, z forward) with a frontal face at 0,
+    i.e. of ``R_cam @ R_FRONTAL`` (``R_cam`` from the row's yaw/pitch/roll,
+    :func:`candidefit.geometry.rotations.rotation_from_euler`). ``pose_T*`` are the camera's
+    translation as is (not millimetres). ``AUxx_r`` are the animation parameters of
+    :func:`action_unit_map`, not rescaled to OpenFace's 0-5 (docs/formats.md).
+
+    Parameters
+    ----------
+    model : CandideModel
+    row : mapping
+        Keyed by long column names (:func:`long_columns`).
+    au_map : mapping, optional
+        :func:`action_unit_map` of ``model`` (computed when not given).
+
+    Returns
+    -------
+    dict
+        Keyed by :func:`openface_columns`; NaN pose and AU values where no face was found.
+    """
+    au_map = action_unit_map(model) if au_map is None else au_map
+    found = str(row.get("face_found")).lower() in ("true", "1", "1.0")
+    out: dict[str, Any] = {"frame": int(_number(row["frame"])), "timestamp": _number(row["time_s"]),
+                           "confidence": _number(row.get("confidence")), "success": int(found)}
+    angles = [_number(row.get(c)) for c in ("yaw_deg", "pitch_deg", "roll_deg")]
+    if found and all(math.isfinite(a) for a in angles):
+        R = rotation_from_euler(*angles) @ R_FRONTAL
+        rx, ry, rz = Rotation.from_matrix(R).as_euler("XYZ")
+    else:
+        rx = ry = rz = math.nan
+    out.update(pose_Tx=_number(row.get("tx")), pose_Ty=_number(row.get("ty")), pose_Tz=_number(row.get("tz")),
+               pose_Rx=float(rx), pose_Ry=float(ry), pose_Rz=float(rz))
+    values = np.array([_number(row.get(f"animation:{n}")) for n in model.animation_unit_names])
+    for au, units in au_map.items():
+        out[f"AU{au:02d}_r"] = float(values[list(units)].sum())
+    return out
+
+
+def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, list[str]]:
+    """Which naming a table's header follows and the columns it lacks.
+
+    Parameters
+    ----------
+    columns : sequence of str
+        The header.
+    model : CandideModel
+
+    Returns
+    -------
+    naming : str
+        ``'long'`` or ``'short'``: the naming with fewer missing columns (long on a tie).
+    missing : list of str
+        Its columns not in ``columns``, in table order.
+    """
+    have = set(columns)
+    long_missing = [c for c in long_columns(model) if c not in have]
+    short_missing = [c for c in short_columns(model) if c not in have]
+    if len(short_missing) < len(long_missing):
+        return "short", short_missing
+    return "long", long_missing
+
+
+def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path | None = None) -> str:
+    """Check a table's header against ``model``'s long or short columns.
+
+    Parameters
+    ----------
+    columns : sequence of str
+        The header.
+    model : CandideModel
+    path : str or Path, optional
+        The table file, named in the error.
+
+    Returns
+    -------
+    str
+        ``'long'`` or ``'short'``.
+
+    Raises
+    ------
+    InputError
+        One line naming the file and the missing columns (the first five and how many).
+    """
+    naming, missing = missing_columns(columns, model)
+    if missing:
+        shown = ", ".join(missing[:5]) + (f" … ({len(missing)} in all)" if len(missing) > 5 else "")
+        raise InputError(f"not a candidefit track table of this model ({naming} names): missing columns {shown}",
+                         path)
+    return naming

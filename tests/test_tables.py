@@ -1,0 +1,149 @@
+"""Tests of candidefit.io.tables: long/short column names, the FACS action units of the unit
+names, the OpenFace view of a row, and header checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
+from candidefit.io.tables import (
+    BASE_COLUMNS,
+    action_unit_map,
+    action_units_of,
+    check_columns,
+    long_columns,
+    openface_columns,
+    openface_row,
+    shape_unit_short_ids,
+    short_column_names,
+    short_columns,
+    shorten_row,
+)
+
+
+def test_short_names_of_candide3(model):
+    names = short_column_names(model)
+    assert list(names) == long_columns(model)
+    assert len(names) == len(BASE_COLUMNS) + 14 + 65 == 100
+    short = short_columns(model)
+    assert len(set(short)) == 100
+    assert names["pitch_deg"] == "pose_Rx" and names["yaw_deg"] == "pose_Ry" and names["roll_deg"] == "pose_Rz"
+    assert [names[c] for c in ("tx", "ty", "tz")] == ["pose_Tx", "pose_Ty", "pose_Tz"]
+    assert names["frame"] == "frame" and names["e_flip"] == "e_flip"
+    assert names["shape:Head height"] == "SU0" and names["shape:Chin width"] == "SU13"
+    assert names["animation:AUV11 Jaw drop (AU26/27)"] == "AUV11"
+    assert names["animation:FAP 3 open_jaw"] == "FAP3" and names["animation:FAP64 bend_nose"] == "FAP64"
+    assert shape_unit_short_ids(model) == tuple(f"SU{k}" for k in range(14))
+    # every short id is a plain identifier (usable as a column name in pandas/R/SQL)
+    assert all(s.replace("_", "").isalnum() for s in short)
+
+
+def test_shorten_row_keeps_values(model):
+    names = short_column_names(model)
+    row = {c: float(k) for k, c in enumerate(long_columns(model))}
+    short = shorten_row(row, names)
+    assert list(short) == short_columns(model)
+    assert short["AUV11"] == row["animation:AUV11 Jaw drop (AU26/27)"]
+    assert short["pose_Rx"] == row["pitch_deg"] and short["SU13"] == row["shape:Chin width"]
+
+
+def test_shared_short_ids_refused(model):
+    names = list(model.animation_unit_names)
+    names[1] = "AUV0 another"
+    other = dataclasses.replace(model, animation_unit_names=tuple(names))
+    with pytest.raises(InputError, match="share the short ids AUV0"):
+        short_column_names(other)
+
+
+@pytest.mark.parametrize(("name", "aus"), [
+    ("AUV11 Jaw drop (AU26/27)", (26, 27)),
+    ("AUV3 Brow lowerer (AU4)", (4,)),
+    ("AUV6 Eyes closed (AU42/43/44/45)", (42, 43, 44, 45)),
+    ("AUV9 Lip presser ( au23 / 24 )", (23, 24)),
+    ("FAP 3 open_jaw", ()),
+    ("X (AU1) and (AU1/2)", (1, 2)),
+])
+def test_action_units_of(name, aus):
+    assert action_units_of(name) == aus
+
+
+def test_action_unit_map_of_candide3(model):
+    m = action_unit_map(model)
+    assert list(m) == [2, 4, 5, 7, 9, 10, 13, 15, 20, 23, 24, 26, 27, 42, 43, 44, 45]
+    assert m[26] == m[27] == (1,)            # AUV11 Jaw drop (AU26/27)
+    assert m[4] == (3,) and m[10] == (0,)
+    assert m[42] == m[45] == (6,)            # AUV6 Eyes closed
+    cols = openface_columns(model)
+    assert cols[:10] == ["frame", "timestamp", "confidence", "success",
+                         "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz"]
+    assert cols[10:] == [f"AU{a:02d}_r" for a in m]
+    assert "AU04_r" in cols and "AU26_r" in cols
+
+
+def _row(model, a, yaw=20.0, pitch=-10.0, roll=5.0, found=True):
+    row = dict.fromkeys(long_columns(model), float("nan"))
+    row.update(frame=7, time_s=0.28, face_found=found, confidence=0.9, yaw_deg=yaw, pitch_deg=pitch,
+               roll_deg=roll, tx=1.0, ty=2.0, tz=30.0)
+    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a, strict=True)})
+    return row
+
+
+def test_openface_row_values(model):
+    a = np.linspace(-0.5, 0.7, 65)
+    out = openface_row(model, _row(model, a))
+    assert list(out) == openface_columns(model)
+    assert out["frame"] == 7 and out["timestamp"] == 0.28 and out["success"] == 1 and out["confidence"] == 0.9
+    assert (out["pose_Tx"], out["pose_Ty"], out["pose_Tz"]) == (1.0, 2.0, 30.0)
+    assert out["AU26_r"] == out["AU27_r"] == a[1] and out["AU04_r"] == a[3] and out["AU45_r"] == a[6]
+    # the pose rebuilds the camera rotation: R_x R_y R_z (radians) = R_cam @ R_FRONTAL
+    def rot(axis, t):
+        c, s = math.cos(t), math.sin(t)
+        i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
+        R = np.eye(3)
+        R[i, i] = R[j, j] = c
+        R[i, j], R[j, i] = -s, s
+        return R
+    R = rot("x", out["pose_Rx"]) @ rot("y", out["pose_Ry"]) @ rot("z", out["pose_Rz"])
+    np.testing.assert_allclose(R, rotation_from_euler(20.0, -10.0, 5.0) @ R_FRONTAL, atol=1e-12)
+    # a frontal face is at zero
+    frontal = openface_row(model, _row(model, a, 0.0, 0.0, 0.0))
+    assert max(abs(frontal[c]) for c in ("pose_Rx", "pose_Ry", "pose_Rz")) < 1e-12
+
+
+def test_openface_row_without_face(model):
+    row = _row(model, np.full(65, np.nan), found=False)
+    out = openface_row(model, row)
+    assert out["success"] == 0 and math.isnan(out["pose_Rx"]) and math.isnan(out["AU04_r"])
+
+
+def test_units_sharing_an_au_are_summed(model):
+    names = list(model.animation_unit_names)
+    names[11] = "FAP 3 open_jaw (AU26)"
+    other = dataclasses.replace(model, animation_unit_names=tuple(names))
+    assert action_unit_map(other)[26] == (1, 11)
+    a = np.zeros(65)
+    a[1], a[11] = 0.25, 0.5
+    out = openface_row(other, _row(other, a))
+    assert out["AU26_r"] == 0.75 and out["AU27_r"] == 0.25
+
+
+def test_check_columns(model):
+    assert check_columns(long_columns(model), model) == "long"
+    assert check_columns(short_columns(model), model) == "short"
+    cols = long_columns(model)
+    cols.remove("yaw_deg")
+    with pytest.raises(InputError, match=r"^t\.csv: .*long names.*missing columns yaw_deg$"):
+        check_columns(cols, model, "t.csv")
+    with pytest.raises(InputError, match=r"missing columns frame, time_s, .* \(100 in all\)"):
+        check_columns(["a", "b"], model, "t.csv")
+    # a table of another model (one unit renamed) names the unit it lacks
+    names = list(model.shape_unit_names)
+    names[0] = "Skull height"
+    other = dataclasses.replace(model, shape_unit_names=tuple(names))
+    with pytest.raises(InputError, match=r"missing columns shape:Skull height$"):
+        check_columns(long_columns(model), other, "t.csv")
