@@ -194,11 +194,13 @@ def bench(
 def _register_commands() -> None:
     from candidefit.cli.evaluate import evaluate
     from candidefit.cli.photo import demo, fit, track
+    from candidefit.cli.view import view
 
     app.command()(fit)
     app.command()(track)
     app.command()(demo)
     app.command()(evaluate)
+    app.command()(view)
 
 
 _register_commands()

@@ -3,7 +3,7 @@
 The subpackages are layers; each may import only the layers before it, or modules of its own
 layer (sideways)::
 
-    errors, _version, util  <  model  <  geometry  <  io  <  fit  <  photo  <  evaluation  <  cli
+    errors, _version, util  <  model  <  geometry  <  io  <  fit  <  photo  <  view  <  evaluation  <  cli
 
 The top-level ``candidefit/__init__.py`` may import anything but ``cli``; nothing imports
 ``cli`` (only ``cli`` itself and the ``python -m candidefit`` entry point, ``candidefit/__main__.py``)
@@ -35,6 +35,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("io",),
     ("fit",),
     ("photo",),
+    ("view",),
     ("evaluation",),
     ("cli",),
 )

@@ -1,0 +1,59 @@
+"""The ``view`` command: a self-contained HTML page of a fit result or a track table.
+
+Registered by :mod:`candidefit.cli.app` (``app.command()(view)``). Bad input (a JSON that is not
+a candidefit result, a table with missing columns, a result of another model) is one line
+``candidefit: error: FILE: what is missing`` and exit status 2 (:func:`candidefit.cli.app.main`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.common import ModelOpt, stderr_line, warning_line
+
+__all__ = ["view"]
+
+
+def view(
+    source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o) or a NAME_track.csv "
+                                  "(candidefit track; long or short column names)."),
+    output: Path | None = typer.Option(None, "--output", "-o",
+                                       help="The HTML file to write (default: SOURCE with the suffix .html)."),
+    serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
+                               "Ctrl-C stops)."),
+    port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
+    face: int = typer.Option(0, "--face", help="Which face of a photo result (0: the picked face)."),
+    background: Path | None = typer.Option(None, "--background",
+                                           help="Photo or video (first frame) under the mesh, instead of the "
+                                           "one the result or the track's manifest names."),
+    model: Path | None = ModelOpt,
+):
+    """Write one self-contained HTML viewer of a fit or a track (mesh over the photo and alone,
+    unit sliders, frames)."""
+    from candidefit.model.lookup import load_model
+    from candidefit.view.page import render_page, write_page
+    from candidefit.view.scene import load_scene
+
+    m = load_model(model)
+    scene = load_scene(source, m, face=face, background=background)
+    for note in scene.notes:
+        warning_line(f"{source}: {note}")
+    out = output if output is not None else source.with_suffix(".html")
+    write_page(scene, m, out)
+    stderr_line(f"wrote {out} ({len(scene.frames)} frame(s){', photo' if scene.background else ''})")
+    if not serve:
+        return
+    from candidefit.util.signals import signals_raise
+    from candidefit.view.serve import serve_page
+
+    def ready(url: str) -> None:
+        typer.echo(url)
+        stderr_line(f"serving {out.name} at {url} (Ctrl-C stops)")
+
+    try:
+        with signals_raise():
+            serve_page(render_page(scene, m), port=port, ready=ready)
+    except KeyboardInterrupt:
+        stderr_line("stopped")

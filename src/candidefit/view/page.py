@@ -1,0 +1,168 @@
+"""The viewer page: one self-contained HTML file (inline JS and CSS, the photo as a data URL).
+
+:func:`page_data` is the JSON the page embeds: the model's mean shape ``v̄``, triangles and the
+columns of ``S`` and ``A`` as sparse ``(row, value)`` lists (so that the page computes
+``v = v̄ + S·s + A·a``, Eq. 1, as the sliders move), and per frame ``s``, ``a``, the 3×4
+projection to the shown image's pixels, the head rotation, ``e_flip`` and the error.
+:func:`render_page` fills the template (``viewer.html``, ``viewer.js``, ``viewer.css``, package
+data of :mod:`candidefit.view`); :func:`write_page` writes it atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.model.candide import CandideModel
+from candidefit.view.scene import Scene, ViewFrame
+
+__all__ = ["page_data", "render_page", "write_page", "sparse_columns", "MESH_COLOR", "DIGITS"]
+
+#: The mesh's line colour on the page (RGB); the browser test looks for it.
+MESH_COLOR = (0, 229, 255)
+#: Significant digits of the numbers embedded in the page.
+DIGITS = 7
+
+
+def _round(values: Any, digits: int = DIGITS) -> list:
+    """``values`` as a flat list of floats of ``digits`` significant digits (JSON-able)."""
+    return [float(f"{x:.{digits}g}") for x in np.asarray(values, dtype=float).ravel()]
+
+
+def sparse_columns(M: np.ndarray) -> list[list[float]]:
+    """The columns of a unit matrix (3N × K: ``S`` or ``A``) as ``[row, value, row, value ...]``
+    lists of their non-zero entries (row ``3·i + c``: vertex ``i``, coordinate ``c``), the
+    compact form of Eq. 1's ``S·s`` / ``A·a`` the page multiplies.
+
+    Parameters
+    ----------
+    M : ndarray, shape (3N, K)
+
+    Returns
+    -------
+    list of K lists
+    """
+    out = []
+    for col in np.asarray(M, dtype=float).T:
+        rows = np.flatnonzero(col)
+        out.append([v for r in rows for v in (int(r), float(f"{col[r]:.{DIGITS}g}"))])
+    return out
+
+
+def _frame_data(frame: ViewFrame, scale: float) -> dict[str, Any]:
+    P = None if frame.projection is None else np.diag([scale, scale, 1.0]) @ frame.projection
+    return {"label": frame.label, "time_s": frame.time_s, "s": _round(frame.shape), "a": _round(frame.animation),
+            "P": None if P is None else _round(P), "R": _round(frame.rotation),
+            "pose_deg": None if frame.pose_deg is None else [round(float(x), 3) for x in frame.pose_deg],
+            "e_flip": frame.e_flip, "error_px": None if frame.error_px is None else float(f"{frame.error_px:.4g}")}
+
+
+def page_data(scene: Scene, model: CandideModel) -> dict[str, Any]:
+    """The JSON object the page embeds (see the module docstring).
+
+    Parameters
+    ----------
+    scene : Scene
+    model : CandideModel
+
+    Returns
+    -------
+    dict
+        ``title``, ``kind``, ``model`` (``fingerprint``, ``v_bar``, ``triangles``, ``shape`` and
+        ``animation``: ``names``, ``ids``, ``columns``), ``image`` (``src``, ``width``,
+        ``height``; None without a photo), ``image_size`` (of the shown image, scaled), ``frames``,
+        ``notes``, ``mesh_color``.
+    """
+    bg = scene.background
+    scale = 1.0 if bg is None else bg.scale
+    size = None if scene.image_size is None else [round(scene.image_size[0] * scale),
+                                                  round(scene.image_size[1] * scale)]
+    if bg is not None:
+        size = [bg.width, bg.height]
+    image = None if bg is None else {"src": "data:image/jpeg;base64," + base64.b64encode(bg.jpeg).decode("ascii"),
+                                     "width": bg.width, "height": bg.height}
+    return {
+        "title": scene.title,
+        "kind": scene.kind,
+        "model": {
+            "fingerprint": model.fingerprint,
+            "v_bar": _round(model.v_bar),
+            "triangles": [int(i) for i in np.asarray(model.triangles).ravel()],
+            "shape": {"names": list(model.shape_unit_names), "ids": [f"SU{k}" for k in range(model.n_shape_units)],
+                      "columns": sparse_columns(model.S)},
+            "animation": {"names": list(model.animation_unit_names), "ids": list(model.animation_unit_ids),
+                          "columns": sparse_columns(model.A)},
+        },
+        "image": image,
+        "image_size": size,
+        "frames": [_frame_data(f, scale) for f in scene.frames],
+        "notes": list(scene.notes),
+        "mesh_color": list(MESH_COLOR),
+    }
+
+
+def _asset(name: str) -> str:
+    return resources.files("candidefit.view").joinpath(name).read_text(encoding="utf-8")
+
+
+def _script_json(obj: Any) -> str:
+    """``obj`` as JSON safe inside ``<script type="application/json">`` (no ``</``)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/").replace("<!--", "<\\!--")
+
+
+def render_page(scene: Scene, model: CandideModel) -> str:
+    """The self-contained HTML page of ``scene`` (no network needed to open it).
+
+    Parameters
+    ----------
+    scene : Scene
+    model : CandideModel
+
+    Returns
+    -------
+    str
+    """
+    from html import escape
+
+    from candidefit._version import __version__
+
+    values = {"TITLE": escape(f"{scene.title} - candidefit view"), "VERSION": escape(__version__),
+              "CSS": _asset("viewer.css"), "JS": _asset("viewer.js").replace("</", "<\\/"),
+              "DATA": _script_json(page_data(scene, model))}
+    return re.sub(r"\{\{(\w+)\}\}", lambda m: values[m.group(1)], _asset("viewer.html"))
+
+
+def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
+    """Write :func:`render_page` to ``path`` atomically.
+
+    Parameters
+    ----------
+    scene : Scene
+    model : CandideModel
+    path : str or Path
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        The file cannot be written (naming ``path``).
+    """
+    from candidefit.util.atomic import atomic_write_text
+
+    path = Path(path)
+    try:
+        atomic_write_text(path, render_page(scene, model))
+    except OSError as exc:
+        raise InputError(f"cannot write the page: {exc.strerror or exc}", path) from None
+    return path

@@ -1,0 +1,480 @@
+"""What the viewer shows, read from a ``fit -o`` result JSON or a ``track`` CSV.
+
+A :class:`Scene` is a sequence of :class:`ViewFrame` (one for a photo's face, one per video
+frame for a track), each with the parameters ``s`` and ``a`` of ``v̂ = v̄ + S·s + A·a`` (Eq. 1),
+the 3×4 projection of the fitted camera to image pixels, the head rotation, ``e_flip`` and the
+reprojection error; plus the photo or the video's first frame as JPEG bytes when it can be read.
+:func:`load_scene` picks the reader by the file's suffix (:data:`READERS`).
+
+A track table is read with its long column names (``yaw_deg``, ``shape:Head height``,
+``animation:AUV11 Jaw drop (AU26/27)``, :func:`candidefit.photo.pipeline.table_columns`) or the
+short ones (``pose_Ry``, ``SU0``, ``AUV11``); its pose is the head pose's pinhole camera
+(focal length ``scale_or_focal``, principal point at the image centre, as
+:meth:`candidefit.fit.result.FitResult.estimate_head_pose` places it).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotation_from_euler
+from candidefit.model.candide import CandideModel
+
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background",
+           "READERS", "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
+
+#: Largest result JSON or track CSV read (bytes).
+MAX_INPUT_BYTES = 256 * 1024 * 1024
+#: The photo (or video frame) is scaled down to at most this many pixels on its longer side.
+MAX_BACKGROUND_SIDE = 1280
+#: Suffixes of a background file read as a video (its first frame); any other is read as a photo.
+VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv"})
+_JPEG_QUALITY = 85
+
+
+@dataclass(frozen=True, eq=False)
+class ViewFrame:
+    """One shown state of the face: a photo's face or a video frame.
+
+    Attributes
+    ----------
+    shape, animation : ndarray
+        ``s`` (14) and ``a`` (65) of Eq. 1 (NaN-free; zeros where the table had none).
+    projection : ndarray (3, 4) or None
+        Homogeneous model vertex → image pixel (the fitted camera; for a track the head pose's
+        pinhole camera); None when the frame has no face or no pose.
+    rotation : ndarray (3, 3)
+        Model → camera axes (x right, y down, z forward) of the head pose; ``R_FRONTAL`` when
+        there is none (the face seen from the front).
+    pose_deg : (float, float, float) or None
+        The head pose's yaw, pitch and roll (degrees; None: no pose).
+    e_flip : int or None
+        Triangles turned by more than 90° (None: no face).
+    error_px : float or None
+        Reprojection RMSE of the fit (pixels; None: no face).
+    time_s : float or None
+        The frame's time stamp (None for a photo).
+    label : str
+        ``face 0``, ``frame 12`` ...
+    """
+
+    shape: np.ndarray
+    animation: np.ndarray
+    projection: np.ndarray | None
+    rotation: np.ndarray
+    pose_deg: tuple[float, float, float] | None
+    e_flip: int | None
+    error_px: float | None
+    time_s: float | None
+    label: str
+
+
+@dataclass(frozen=True, eq=False)
+class Background:
+    """The photo or video frame under the mesh: JPEG bytes of the (possibly scaled) image.
+
+    Attributes
+    ----------
+    jpeg : bytes
+    width, height : int
+        Of the JPEG.
+    scale : float
+        JPEG pixels per image pixel (≤ 1; the frames' projections are scaled by it).
+    """
+
+    jpeg: bytes
+    width: int
+    height: int
+    scale: float = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """Everything a viewer page shows.
+
+    Attributes
+    ----------
+    title : str
+        The input's file name.
+    kind : str
+        ``photo`` or ``track`` (a track has play/pause and a frame slider).
+    frames : tuple of ViewFrame
+    image_size : (int, int) or None
+        ``(width, height)`` of the image the projections map into (None: unknown).
+    background : Background or None
+    notes : tuple of str
+        Why something is missing (no photo found, OpenCV not installed ...).
+    """
+
+    title: str
+    kind: str
+    frames: tuple[ViewFrame, ...]
+    image_size: tuple[int, int] | None
+    background: Background | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+# ----------------------------------------------------------------------------------------------
+# reading files
+# ----------------------------------------------------------------------------------------------
+
+def _read_text(path: Path, what: str) -> str:
+    from candidefit.util.files import read_regular_file
+
+    data = read_regular_file(path, MAX_INPUT_BYTES, what)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{what} is not UTF-8 text (byte {exc.start})", path) from None
+
+
+def _finite(value: Any) -> float | None:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _model_check(path: Path, d: Mapping, model: CandideModel) -> None:
+    """Raise when the result ``d`` was not fitted with ``model``: a ``model_fingerprint`` it
+    carries differs from :attr:`CandideModel.fingerprint`, or its unit names are not the model's."""
+    fp = d.get("model_fingerprint")
+    if fp is not None and fp != model.fingerprint:
+        raise InputError(f"a result of another model (fingerprint {str(fp)[:12]}, the model's is "
+                         f"{model.fingerprint[:12]})", path)
+    for key, names in (("shape", model.shape_unit_names), ("animation", model.animation_unit_names)):
+        units = d[key]
+        if not isinstance(units, Mapping):
+            raise InputError(f"not a candidefit result: {key!r} is not an object of unit values", path)
+        if tuple(units) != tuple(names):
+            missing = [n for n in names if n not in units]
+            what = f"lacks the {key} unit {missing[0]!r}" if missing else f"has other {key} units"
+            raise InputError(f"a result of another model: it {what} ({len(units)} {key} units, the model "
+                             f"(fingerprint {model.fingerprint[:12]}) has {len(names)})", path)
+
+
+_RESULT_KEYS = ("camera", "shape", "animation", "e_flip", "reprojection_rmse_px")
+
+
+def read_result(path: str | Path, model: CandideModel, face: int = 0,
+                background: str | Path | None = None) -> Scene:
+    """The scene of face ``face`` of a ``candidefit fit -o`` result (``NAME.json``) or of a
+    :meth:`~candidefit.fit.result.FitResult.to_dict` JSON.
+
+    Parameters
+    ----------
+    path : str or Path
+    model : CandideModel
+        The model the result was fitted with.
+    face : int
+        Which face of the file's ``faces``.
+    background : str or Path, optional
+        The photo (default: the file's ``image``, as given or beside the JSON).
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    InputError
+        Not JSON, not a candidefit result (naming the missing key), a face out of range, or a
+        result of another model (naming ``path``).
+    """
+    from candidefit.fit.result import FitResult
+
+    path = Path(path)
+    try:
+        doc = json.loads(_read_text(path, "result file"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not JSON: {exc.msg}", path, exc.lineno) from None
+    if not isinstance(doc, Mapping) or not ("faces" in doc or "camera" in doc):
+        hint = " (a track manifest: view its NAME_track.csv)" if isinstance(doc, Mapping) and "video" in doc else ""
+        raise InputError(f"not a candidefit result: no 'faces' or 'camera'{hint}", path)
+    faces = doc.get("faces", [doc])
+    if not isinstance(faces, list) or not faces:
+        raise InputError("the result has no fitted face ('faces' is empty)", path)
+    if not -len(faces) <= face < len(faces):
+        raise InputError(f"face {face} asked for, but the result has {len(faces)} face(s)", path, param="face")
+    d = faces[face]
+    missing = [k for k in _RESULT_KEYS if not isinstance(d, Mapping) or k not in d]
+    if missing:
+        raise InputError(f"not a candidefit result: the face lacks {', '.join(repr(k) for k in missing)}", path)
+    _model_check(path, d, model)
+    try:
+        result = FitResult.from_dict(d, model)
+    except InputError as exc:
+        raise InputError(f"not a candidefit result: {exc.message}", path) from None
+    pose = result.pose_camera
+    frame = ViewFrame(shape=np.nan_to_num(result.shape), animation=np.nan_to_num(result.animation),
+                      projection=np.asarray(result.camera.matrix, dtype=float) if result.finite else None,
+                      rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
+                      pose_deg=None if pose is None else _euler(pose.R),
+                      e_flip=int(result.e_flip), error_px=_finite(result.reprojection_rmse_px),
+                      time_s=None, label=f"face {face % len(faces)}")
+    size = doc.get("image_size", d.get("image_size"))
+    image_size = None if size is None else (int(size[0]), int(size[1]))
+    notes: list[str] = []
+    strict = background is not None
+    if background is None and doc.get("image"):
+        background = _beside(path, str(doc["image"]))
+        if background is None:
+            notes.append(f"the photo {doc['image']} was not found")
+    return _with_background(Scene(path.name, "photo", (frame,), image_size), background, notes, strict)
+
+
+def _euler(R: np.ndarray) -> tuple[float, float, float]:
+    yaw, pitch, roll = euler_from_rotation(R)
+    return float(yaw), float(pitch), float(roll)
+
+
+def _beside(path: Path, name: str) -> Path | None:
+    """``name`` as given (relative to the working folder), else beside ``path``; None if neither exists."""
+    for candidate in (Path(name), path.parent / name, path.parent / Path(name).name):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+# --- the track table ------------------------------------------------------------------------
+
+#: Each quantity read from a track table, and the column names it may have (long, then short).
+_TRACK_COLUMNS: dict[str, tuple[str, ...]] = {
+    "frame": ("frame",), "time_s": ("time_s", "timestamp"), "face_found": ("face_found",),
+    "yaw": ("yaw_deg", "pose_Ry"), "pitch": ("pitch_deg", "pose_Rx"), "roll": ("roll_deg", "pose_Rz"),
+    "tx": ("tx", "pose_Tx"), "ty": ("ty", "pose_Ty"), "tz": ("tz", "pose_Tz"),
+    "focal": ("scale_or_focal",), "e_flip": ("e_flip",), "error_px": ("reprojection_rmse_px",),
+}
+
+
+def _unit_columns(model: CandideModel) -> dict[str, tuple[str, ...]]:
+    """The unit columns of a track table: ``shape:NAME`` or ``SUk``, ``animation:NAME`` or the id."""
+    cols: dict[str, tuple[str, ...]] = {f"s{k}": (f"shape:{n}", f"SU{k}") for k, n in enumerate(model.shape_unit_names)}
+    cols.update({f"a{k}": (f"animation:{n}", i)
+                 for k, (n, i) in enumerate(zip(model.animation_unit_names, model.animation_unit_ids, strict=True))})
+    return cols
+
+
+def _resolve(header: Sequence[str], wanted: Mapping[str, tuple[str, ...]], path: Path) -> dict[str, int]:
+    """Column index of each wanted quantity; InputError naming the first missing columns."""
+    where = {name: k for k, name in enumerate(header)}
+    found: dict[str, int] = {}
+    missing: list[str] = []
+    for key, names in wanted.items():
+        k = next((where[n] for n in names if n in where), None)
+        if k is None:
+            missing.append(" or ".join(repr(n) for n in names))
+        else:
+            found[key] = k
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise InputError(f"not a candidefit track table: missing the column(s) {'; '.join(missing[:3])}{more}", path)
+    return found
+
+
+def _true(text: str) -> bool:
+    return text.strip().lower() in ("true", "1", "yes")
+
+
+def _track_projection(rotation: np.ndarray, t: np.ndarray, focal: float,
+                      image_size: tuple[int, int] | None) -> np.ndarray:
+    """``K [R | t]`` of the head pose's pinhole camera: focal length ``focal``, principal point
+    at the image centre ``((w-1)/2, (h-1)/2)`` (the origin when the image size is unknown)."""
+    cx, cy = (0.0, 0.0) if image_size is None else ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
+    K = np.array([[focal, 0.0, cx], [0.0, focal, cy], [0.0, 0.0, 1.0]])
+    return K @ np.hstack([rotation, t.reshape(3, 1)])
+
+
+def _track_frame(row: Sequence[str], cols: Mapping[str, int], model: CandideModel,
+                 image_size: tuple[int, int] | None, path: Path, line: int) -> ViewFrame:
+    def value(key: str) -> float | None:
+        return _finite(row[cols[key]]) if cols[key] < len(row) else None
+
+    frame = value("frame")
+    label = f"frame {int(frame)}" if frame is not None else f"row {line - 1}"
+    s = np.array([value(f"s{k}") or 0.0 for k in range(model.n_shape_units)])
+    a = np.array([value(f"a{k}") or 0.0 for k in range(model.n_animation_units)])
+    found = cols["face_found"] < len(row) and _true(row[cols["face_found"]])
+    pose = [x for x in (value(k) for k in ("yaw", "pitch", "roll", "tx", "ty", "tz", "focal")) if x is not None]
+    posed = found and len(pose) == 7 and pose[6] > 0
+    rotation = rotation_from_euler(*pose[:3]) if posed else R_FRONTAL
+    projection = _track_projection(rotation, np.array(pose[3:6]), pose[6], image_size) if posed else None
+    e_flip = value("e_flip")
+    return ViewFrame(s, a, projection, np.asarray(rotation, dtype=float),
+                     (pose[0], pose[1], pose[2]) if posed else None,
+                     int(e_flip) if found and e_flip is not None else None,
+                     value("error_px") if found else None, value("time_s"), label)
+
+
+def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
+    """The scene of a ``candidefit track`` table (``NAME_track.csv``), one frame per row.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV, with the long or the short column names.
+    model : CandideModel
+        The model the video was tracked with (its unit names are the table's columns).
+    background : str or Path, optional
+        A photo or video whose (first) frame is shown under the mesh (default: the manifest's
+        ``video``, ``NAME_track.json`` beside the CSV).
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    InputError
+        Not a CSV, missing columns (naming them: a table of another model lacks its units), or
+        no frame rows (naming ``path``).
+    """
+    path = Path(path)
+    text = _read_text(path, "track table")
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise InputError(f"not a CSV table: {exc}", path) from None
+    if not rows:
+        raise InputError("not a candidefit track table: the file is empty", path)
+    header = [h.strip() for h in rows[0]]
+    cols = _resolve(header, {**_TRACK_COLUMNS, **_unit_columns(model)}, path)
+    body = [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
+    if not body:
+        raise InputError("the track table has no frame rows", path)
+    notes: list[str] = []
+    strict = background is not None
+    if background is None:
+        background, note = _track_video(path)
+        notes.extend(note)
+    bg = _load_background(background, notes, strict)
+    image_size = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    frames = tuple(_track_frame(r, cols, model, image_size, path, line) for line, r in body)
+    return Scene(path.name, "track", frames, image_size, bg, tuple(notes))
+
+
+def _track_video(path: Path) -> tuple[Path | None, list[str]]:
+    """The video of a track table, named by the manifest beside it (``X_track.csv`` →
+    ``X_track.json``; ``X_track.partial.csv`` → ``X_track.partial.json``)."""
+    manifest = path.with_suffix(".json")
+    if not manifest.is_file():
+        return None, [f"no manifest {manifest.name} beside the table: no video frame shown"]
+    try:
+        video = json.loads(manifest.read_text(encoding="utf-8")).get("video")
+    except (OSError, ValueError, AttributeError):
+        return None, [f"the manifest {manifest.name} cannot be read: no video frame shown"]
+    found = _beside(path, str(video)) if video else None
+    return (found, []) if found is not None else (None, [f"the video {video} was not found"])
+
+
+# --- the background ---------------------------------------------------------------------------
+
+def read_background(path: str | Path) -> Background:
+    """The photo at ``path``, or the first frame of a video (:data:`VIDEO_SUFFIXES`), as a JPEG
+    of at most :data:`MAX_BACKGROUND_SIDE` pixels on its longer side.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Background
+
+    Raises
+    ------
+    InputError
+        The file cannot be read as a photo or video, or OpenCV is not installed.
+    """
+    from candidefit.photo.imaging import iter_video_frames, read_image
+
+    path = Path(path)
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        frames = iter_video_frames(path)
+        try:
+            _, _, image = next(frames)
+        finally:
+            frames.close()
+    else:
+        image = read_image(path)
+    import cv2  # read_image and iter_video_frames raised InputError if OpenCV were missing
+
+    h, w = image.shape[:2]
+    scale = min(1.0, MAX_BACKGROUND_SIDE / max(h, w))
+    if scale < 1.0:
+        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))),
+                           interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY])
+    if not ok:
+        raise InputError("cannot encode the image as JPEG", path)
+    return Background(buf.tobytes(), int(image.shape[1]), int(image.shape[0]), image.shape[1] / w)
+
+
+def _load_background(path: str | Path | None, notes: list[str], strict: bool) -> Background | None:
+    """:func:`read_background`; when not ``strict``, None with a note saying why it failed."""
+    if path is None:
+        return None
+    try:
+        return read_background(path)
+    except InputError as exc:
+        if strict:
+            raise
+        notes.append(f"no photo shown: {exc}")
+        return None
+
+
+def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
+    bg = _load_background(background, notes, strict)
+    size = scene.image_size
+    if bg is not None and size is None:
+        size = (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
+
+
+#: The reader of each input suffix: ``reader(path, model, face=..., background=...)``.
+READERS: dict[str, Callable[..., Scene]] = {
+    ".json": lambda path, model, face=0, background=None: read_result(path, model, face, background),
+    ".csv": lambda path, model, face=0, background=None: read_track(path, model, background),
+}
+
+
+def load_scene(path: str | Path, model: CandideModel, face: int = 0,
+               background: str | Path | None = None) -> Scene:
+    """The scene of a result JSON or a track CSV (by suffix, :data:`READERS`).
+
+    Parameters
+    ----------
+    path : str or Path
+    model : CandideModel
+    face : int
+        Which face of a photo result.
+    background : str or Path, optional
+        A photo or video to show under the mesh instead of the one the input names (one
+        given here that cannot be read is an error; a missing default is a note).
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    InputError
+        An unknown suffix, or what the reader raises (naming ``path``).
+    """
+    path = Path(path)
+    reader = READERS.get(path.suffix.lower())
+    if reader is None:
+        raise InputError(f"cannot view a {path.suffix or 'suffix-less'} file: give a result .json "
+                         "(candidefit fit -o) or a track .csv (candidefit track)", path)
+    return reader(path, model, face=face, background=background)
