@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import ModelOpt, stderr_line, warning_line
+from candidefit.errors import InputError
 
 __all__ = ["view"]
 
@@ -37,7 +38,10 @@ def view(
     from candidefit.view.scene import load_scene
 
     m = load_model(model)
-    scene = load_scene(source, m, face=face, background=background)
+    try:
+        scene = load_scene(source, m, face=face, background=background)
+    except InputError as exc:  # the library's 'face' is this command's --face
+        raise exc.with_param_name("--face") if exc.param == "face" else exc from None
     for note in scene.notes:
         warning_line(f"{source}: {note}")
     out = output if output is not None else source.with_suffix(".html")

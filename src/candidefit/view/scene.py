@@ -206,7 +206,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     if not isinstance(faces, list) or not faces:
         raise InputError("the result has no fitted face ('faces' is empty)", path)
     if not -len(faces) <= face < len(faces):
-        raise InputError(f"face {face} asked for, but the result has {len(faces)} face(s)", path, param="face")
+        raise InputError(f"face {face} asked for, but the result has only {len(faces)}", path, param="face")
     d = faces[face]
     missing = [k for k in _RESULT_KEYS if not isinstance(d, Mapping) or k not in d]
     if missing:

@@ -1,0 +1,281 @@
+"""``candidefit view``: the page embeds the model and the fit so that the browser's
+``v = v̄ + S·s + A·a`` and projection reproduce the fit; a track table (long or short column
+names) gives the head pose of each frame; bad input is one line naming the file, exit 2;
+``--serve`` serves the page on 127.0.0.1 and stops cleanly on Ctrl-C. No browser here
+(tests/test_browser.py opens the page in Chromium)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from view_inputs import EINSTEIN_SIZE, JAW_STEP, ROLL_STEP_DEG, einstein_face, write_result, write_track
+
+from candidefit.cli.app import main
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import rotation_from_euler
+from candidefit.view import load_scene, page_data, render_page, serve_page
+from candidefit.view.page import sparse_columns
+
+
+@pytest.fixture(scope="module")
+def einstein(shared_dir, model):
+    """The landmark fit of einstein.pts: (JSON object, FaceFit)."""
+    return einstein_face(shared_dir, model)
+
+
+def _embedded(html: str) -> dict:
+    """The JSON object a page embeds."""
+    m = re.search(r'<script type="application/json" id="candidefit-data">(.*?)</script>', html, re.S)
+    assert m is not None
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+def _deform(data: dict, s, a) -> np.ndarray:
+    """What the page's deform() computes: v̄ plus the sparse columns of S and A (Eq. 1)."""
+    v = np.array(data["model"]["v_bar"], dtype=float)
+    for group, x in (("shape", s), ("animation", a)):
+        for col, w in zip(data["model"][group]["columns"], x, strict=True):
+            rows, vals = np.array(col[0::2], dtype=int), np.array(col[1::2])
+            v[rows] += w * vals
+    return v.reshape(-1, 3)
+
+
+def _project(P, v: np.ndarray) -> np.ndarray:
+    x = np.hstack([v, np.ones((len(v), 1))]) @ np.asarray(P, dtype=float).reshape(3, 4).T
+    return x[:, :2] / x[:, 2:]
+
+
+def test_sparse_columns_hold_every_nonzero_entry(model):
+    for M in (model.S, model.A):
+        cols = sparse_columns(M)
+        assert len(cols) == M.shape[1]
+        assert sum(len(c) // 2 for c in cols) == int(np.count_nonzero(M))  # 240 of S, 382 of A
+
+
+def test_result_page_reproduces_the_fit(tmp_path, shared_dir, model, einstein):
+    doc, face = einstein
+    path = tmp_path / "einstein.json"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    html = render_page(load_scene(path, model), model)
+    data = _embedded(html)
+    m = data["model"]
+    assert len(m["triangles"]) == 3 * 184 and len(m["v_bar"]) == 3 * 113
+    assert len(m["shape"]["names"]) == 14 and len(m["animation"]["ids"]) == 65 and "AUV11" in m["animation"]["ids"]
+    assert m["fingerprint"] == model.fingerprint
+    (frame,) = data["frames"]
+    r = face.result
+    v = _deform(data, frame["s"], frame["a"])
+    np.testing.assert_allclose(v, r.mesh.v_hat, atol=1e-5)               # the page's Eq. 1 is the fit's
+    np.testing.assert_allclose(_project(frame["P"], v), r.projected_vertices(), atol=1e-2)  # pixels
+    assert frame["e_flip"] == r.e_flip and frame["error_px"] == pytest.approx(r.reprojection_rmse_px, rel=1e-3)
+    np.testing.assert_allclose(frame["R"], np.asarray(r.pose_camera.R).ravel(), atol=1e-6)
+    assert frame["pose_deg"] == pytest.approx([r.pose_dict()[k] for k in ("yaw", "pitch", "roll")], abs=1e-3)
+    assert data["image"] is None and data["image_size"] == list(EINSTEIN_SIZE)
+    # self-contained: nothing is fetched from anywhere
+    assert not re.search(r"<(script|link|img|iframe)[^>]*\s(src|href)=", html)
+    assert "http://" not in html and "https://" not in html
+
+
+def test_track_frames_carry_the_pose_and_units(tmp_path, model, einstein):
+    _, face = einstein
+    path = write_track(face, model, tmp_path, n=4)
+    scene = load_scene(path, model)
+    assert scene.kind == "track" and len(scene.frames) == 4 and scene.image_size is None
+    assert any("no manifest" in n for n in scene.notes)
+    pose = face.result.pose_dict()
+    cam = face.result.pose_camera
+    jaw = model.animation_unit_index("AUV11")
+    for k, f in enumerate(scene.frames):
+        angles = (pose["yaw"], pose["pitch"], pose["roll"] + k * ROLL_STEP_DEG)
+        np.testing.assert_allclose(f.rotation, rotation_from_euler(*angles), atol=1e-5)
+        assert f.animation[jaw] == pytest.approx(face.result.animation[jaw] + k * JAW_STEP, abs=1e-9)
+        assert f.time_s == pytest.approx(k / 10) and f.label == f"frame {k}"
+        assert f.e_flip == face.result.e_flip
+    # frame 0 is the fit's head pose: its projection is the pose camera's, less the principal
+    # point (no video, so no image size: the page frames the mesh itself)
+    v = model.deform(face.result.shape, face.result.animation)
+    pp = np.array([(EINSTEIN_SIZE[0] - 1) / 2, (EINSTEIN_SIZE[1] - 1) / 2])
+    np.testing.assert_allclose(_project(scene.frames[0].projection, v) + pp, cam.project(v), atol=1e-3)
+
+
+def _short_names(model) -> dict[str, str]:
+    """The short column names of the track table (pose_Rx = pitch, pose_Ry = yaw, pose_Rz = roll,
+    SUk, the animation units' ids)."""
+    names = {"pitch_deg": "pose_Rx", "yaw_deg": "pose_Ry", "roll_deg": "pose_Rz",
+             "tx": "pose_Tx", "ty": "pose_Ty", "tz": "pose_Tz"}
+    names.update({f"shape:{n}": f"SU{k}" for k, n in enumerate(model.shape_unit_names)})
+    names.update({f"animation:{n}": i for n, i in zip(model.animation_unit_names, model.animation_unit_ids,
+                                                       strict=True)})
+    return names
+
+
+def _rewrite_header(path: Path, out: Path, rename=None, drop=()) -> Path:
+    with path.open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    keep = [k for k, c in enumerate(rows[0]) if c not in drop]
+    rows[0] = [(rename or {}).get(c, c) for c in rows[0]]
+    with out.open("w", newline="", encoding="utf-8") as fh:
+        csv.writer(fh).writerows([[r[k] for k in keep] for r in rows])
+    return out
+
+
+def test_short_column_names_give_the_same_page(tmp_path, model, einstein):
+    _, face = einstein
+    long_path = write_track(face, model, tmp_path)
+    short_path = _rewrite_header(long_path, tmp_path / "short.csv", _short_names(model))
+    long_frames = page_data(load_scene(long_path, model), model)["frames"]
+    short_frames = page_data(load_scene(short_path, model), model)["frames"]
+    assert short_frames == long_frames and len(long_frames) == 6
+
+
+def test_a_frame_without_a_face_has_no_mesh(tmp_path, model, einstein):
+    from candidefit.photo.pipeline import frame_row, table_columns, write_table
+
+    _, face = einstein
+    rows = [frame_row(model, 0, 0.0, face), frame_row(model, 1, 0.1, None)]
+    path = tmp_path / "gap_track.csv"
+    write_table(rows, table_columns(model), path)
+    frames = load_scene(path, model).frames
+    assert frames[0].projection is not None and frames[0].e_flip == face.result.e_flip
+    assert frames[1].projection is None and frames[1].e_flip is None and frames[1].error_px is None
+    assert not np.any(frames[1].animation)  # empty cells: the neutral face
+
+
+def _run(argv, capsys) -> tuple[int, str]:
+    rc = main(argv)
+    return rc, capsys.readouterr().err
+
+
+def test_cli_writes_a_page(tmp_path, shared_dir, model_path, model, capsys):
+    src = write_result(shared_dir, model, tmp_path)
+    rc, err = _run(["view", str(src), "--model", str(model_path)], capsys)
+    out = tmp_path / "einstein.html"
+    assert rc == 0 and out.is_file() and f"wrote {out}" in err
+    data = _embedded(out.read_text(encoding="utf-8"))
+    assert data["kind"] == "photo" and data["title"] == "einstein.json"
+
+
+def _bad_result(tmp_path, shared_dir, model, edit) -> Path:
+    doc, _ = einstein_face(shared_dir, model)
+    edit(doc["faces"][0])
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    return path
+
+
+def _rename_unit(face):
+    face["animation"] = {("Jaw drop" if k.startswith("AUV11") else k): v for k, v in face["animation"].items()}
+
+
+def _drop_unit(face):
+    face["shape"].pop(next(iter(face["shape"])))
+
+
+@pytest.mark.parametrize(("edit", "expected"), [
+    (_rename_unit, "a result of another model: it lacks the animation unit 'AUV11 Jaw drop (AU26/27)'"),
+    (_drop_unit, "a result of another model: it lacks the shape unit 'Head height' (13 shape units"),
+    (lambda f: f.update(model_fingerprint="0" * 64), "a result of another model (fingerprint 000000000000"),
+    (lambda f: f.pop("camera"), "not a candidefit result: the face lacks 'camera'"),
+    (lambda f: f.update(camera={"model": "fisheye"}), "not a candidefit result: unknown camera model 'fisheye'"),
+])
+def test_a_result_of_another_model_or_a_broken_one_is_one_line(tmp_path, shared_dir, model, model_path, capsys,
+                                                                 edit, expected):
+    path = _bad_result(tmp_path, shared_dir, model, edit)
+    rc, err = _run(["view", str(path), "--model", str(model_path)], capsys)
+    assert rc == 2 and err.count("\n") == 1
+    assert err.startswith(f"candidefit: error: {path}: {expected}")
+    assert not (tmp_path / "bad.html").exists()
+
+
+@pytest.mark.parametrize(("name", "text", "expected"), [
+    ("x.json", "{not json", "x.json:1: not JSON: Expecting property name"),
+    ("x.json", '{"frames": 3}', "x.json: not a candidefit result: no 'faces' or 'camera'"),
+    ("x_track.json", '{"video": "clip.mp4"}', "a track manifest: view its NAME_track.csv"),
+    ("x.json", '{"faces": []}', "x.json: the result has no fitted face"),
+    ("x.csv", "", "x.csv: not a candidefit track table: the file is empty"),
+    ("x.csv", "frame,time_s\n0,0\n", "x.csv: not a candidefit track table: missing the column(s) 'face_found'; "
+     "'yaw_deg' or 'pose_Ry'; 'pitch_deg' or 'pose_Rx' and 86 more"),
+    ("x.txt", "hello", "x.txt: cannot view a .txt file: give a result .json"),
+])
+def test_bad_files_are_one_line(tmp_path, model_path, capsys, name, text, expected):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    rc, err = _run(["view", str(path), "--model", str(model_path)], capsys)
+    assert rc == 2 and err.count("\n") == 1 and expected in err, err
+
+
+def test_a_table_without_a_unit_column_names_it(tmp_path, model, model_path, einstein, capsys):
+    path = write_track(einstein[1], model, tmp_path, n=2)
+    broken = _rewrite_header(path, tmp_path / "broken.csv", drop=("animation:AUV11 Jaw drop (AU26/27)",))
+    rc, err = _run(["view", str(broken), "--model", str(model_path)], capsys)
+    assert rc == 2 and err.count("\n") == 1
+    assert err.strip().endswith("missing the column(s) 'animation:AUV11 Jaw drop (AU26/27)' or 'AUV11'")
+
+
+def test_a_face_out_of_range_is_named(tmp_path, shared_dir, model, model_path, capsys):
+    src = write_result(shared_dir, model, tmp_path)
+    rc, err = _run(["view", str(src), "--face", "3", "--model", str(model_path)], capsys)
+    assert rc == 2 and err.strip().endswith("einstein.json: --face 3 asked for, but the result has only 1")
+
+
+def test_serve_page_answers_on_localhost(model):
+    html = "<!DOCTYPE html><title>x</title>é"
+    stop, urls = threading.Event(), []
+    thread = threading.Thread(target=serve_page, args=(html,), kwargs={"ready": urls.append, "stop": stop})
+    thread.start()
+    try:
+        for _ in range(100):
+            if urls:
+                break
+            threading.Event().wait(0.05)
+        (url,) = urls
+        assert re.fullmatch(r"http://127\.0\.0\.1:\d+/", url)
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            assert resp.read().decode("utf-8") == html and resp.headers["Content-Type"].startswith("text/html")
+        with pytest.raises(urllib.error.HTTPError, match="404"):
+            urllib.request.urlopen(url + "other", timeout=5)
+    finally:
+        stop.set()
+        thread.join(5)
+    assert not thread.is_alive()
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process")
+def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, model, model_path):
+    src = write_result(shared_dir, model, tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "candidefit", "view", str(src), "--serve", "--model",
+                             str(model_path), "-o", str(tmp_path / "p.html")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = proc.stdout.readline().strip()
+        assert re.fullmatch(r"http://127\.0\.0\.1:\d+/", url), url
+        with urllib.request.urlopen(url, timeout=10) as resp:
+            served = resp.read().decode("utf-8")
+        assert served == (tmp_path / "p.html").read_text(encoding="utf-8")
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0 and err.strip().endswith("stopped"), err
+
+
+def test_library_errors_name_the_file(tmp_path, model):
+    path = tmp_path / "a.json"
+    path.write_text("[]", encoding="utf-8")
+    with pytest.raises(InputError) as exc:
+        load_scene(path, model)
+    assert exc.value.path == str(path) and "not a candidefit result" in exc.value.message
