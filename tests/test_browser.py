@@ -23,10 +23,9 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="needs Playwright: 
 pytest.importorskip("cv2", reason="the photo under the mesh needs OpenCV")
 Image = pytest.importorskip("PIL.Image", reason="reading the screenshots needs Pillow")
 
-from view_inputs import EINSTEIN_SIZE, ROLL_STEP_DEG, einstein_face, write_track  # noqa: E402
-
 from candidefit.cli.app import main  # noqa: E402
 from candidefit.view.page import MESH_COLOR  # noqa: E402
+from view_inputs import EINSTEIN_SIZE, ROLL_STEP_DEG, einstein_face, write_track  # noqa: E402
 
 CHROMIUM = os.environ.get("CANDIDEFIT_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (apt-get install chromium)")

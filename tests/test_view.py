@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from view_inputs import EINSTEIN_SIZE, JAW_STEP, ROLL_STEP_DEG, einstein_face, write_result, write_track
 
 from candidefit.cli.app import main
 from candidefit.errors import InputError
 from candidefit.geometry.rotations import rotation_from_euler
 from candidefit.view import load_scene, page_data, render_page, serve_page
 from candidefit.view.page import sparse_columns
+from view_inputs import EINSTEIN_SIZE, JAW_STEP, ROLL_STEP_DEG, einstein_face, write_result, write_track
 
 
 @pytest.fixture(scope="module")
