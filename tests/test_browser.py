@@ -5,10 +5,12 @@ inside the face box, the jaw-drop slider (AUV11) changes the mouth region and no
 and the frame slider of a track turns the head by the table's roll.
 
 Skips with the reason when Playwright, Chromium, OpenCV or Pillow is missing (the core-only
-environment). ``CANDIDEFIT_CHROMIUM`` names another Chromium executable."""
+environment), unless ``CANDIDEFIT_REQUIRE_BROWSER=1`` (set by .ci/run for the full environment),
+which makes a missing piece a failure. ``CANDIDEFIT_CHROMIUM`` names another Chromium executable."""
 
 from __future__ import annotations
 
+import importlib
 import io
 import json
 import os
@@ -19,16 +21,29 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sync_api = pytest.importorskip("playwright.sync_api", reason="needs Playwright: pip install -e '.[browser]'")
-pytest.importorskip("cv2", reason="the photo under the mesh needs OpenCV")
-Image = pytest.importorskip("PIL.Image", reason="reading the screenshots needs Pillow")
+#: Set by .ci/run for the full environment: a missing piece then fails the test instead of skipping it.
+REQUIRED = os.environ.get("CANDIDEFIT_REQUIRE_BROWSER") == "1"
+
+
+def _need(module: str, reason: str):
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        if REQUIRED:
+            raise
+        pytest.skip(reason, allow_module_level=True)
+
+
+sync_api = _need("playwright.sync_api", "needs Playwright: pip install -e '.[browser]'")
+_need("cv2", "the photo under the mesh needs OpenCV")
+Image = _need("PIL.Image", "reading the screenshots needs Pillow")
+CHROMIUM = os.environ.get("CANDIDEFIT_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None and not REQUIRED:
+    pytest.skip("no Chromium installed (apt-get install chromium)", allow_module_level=True)
 
 from candidefit.cli.app import main  # noqa: E402
 from candidefit.view.page import MESH_COLOR  # noqa: E402
 from view_inputs import EINSTEIN_SIZE, ROLL_STEP_DEG, einstein_face, write_track  # noqa: E402
-
-CHROMIUM = os.environ.get("CANDIDEFIT_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (apt-get install chromium)")
 
 #: Most seconds from navigation to the first drawn frame.
 MAX_LOAD_S = 2.0
@@ -36,6 +51,7 @@ MAX_LOAD_S = 2.0
 
 @pytest.fixture(scope="module")
 def browser():
+    assert CHROMIUM is not None, "no Chromium installed (apt-get install chromium)"
     with sync_api.sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
         try:
