@@ -279,3 +279,34 @@ def test_library_errors_name_the_file(tmp_path, model):
     with pytest.raises(InputError) as exc:
         load_scene(path, model)
     assert exc.value.path == str(path) and "not a candidefit result" in exc.value.message
+
+
+def test_a_background_that_cannot_be_read_is_named(tmp_path, shared_dir, model, model_path, capsys):
+    src = write_result(shared_dir, model, tmp_path)
+    missing = tmp_path / "missing.jpg"
+    rc, err = _run(["view", str(src), "--background", str(missing), "--model", str(model_path)], capsys)
+    assert rc == 2 and err.count("\n") == 1 and err.startswith(f"candidefit: error: {missing}: ")
+
+
+def test_a_track_shows_the_first_frame_of_the_video_its_manifest_names(tmp_path, shared_dir, model, einstein):
+    cv2 = pytest.importorskip("cv2", reason="reading the video needs OpenCV")
+    from videos import write_video
+
+    photo = cv2.imread(str(shared_dir / "images" / "einstein.jpg"))[:, :816]  # Motion-JPEG: an even width
+    frames = [photo, cv2.flip(photo, 1), photo]  # the first frame is the photo itself
+    video = write_video(frames, tmp_path / "clip.avi")
+    table = write_track(einstein[1], model, tmp_path, n=3)
+    (tmp_path / "clip_track.json").write_text(json.dumps({"video": video.name}), encoding="utf-8")
+    scene = load_scene(table, model)
+    assert scene.notes == () and scene.image_size == (816, 1024)
+    bg = scene.background
+    assert (bg.width, bg.height) == (round(816 * bg.scale), round(1024 * bg.scale))
+    shown = cv2.imdecode(np.frombuffer(bg.jpeg, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+    first = cv2.resize(cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY), (bg.width, bg.height)).astype(float)
+    mirrored = first[:, ::-1]
+    assert np.abs(shown - first).mean() < 0.5 * np.abs(shown - mirrored).mean()   # frame 0, not frame 1
+    # the principal point is the video's centre: frame 0 is the fit's pose camera (fitted in the
+    # 817-pixel-wide photo, centre 0.5 px to the right), in the JPEG's pixels
+    v = model.deform(einstein[1].result.shape, einstein[1].result.animation)
+    expected = (einstein[1].result.pose_camera.project(v) - [0.5, 0.0]) * bg.scale
+    np.testing.assert_allclose(_project(page_data(scene, model)["frames"][0]["P"], v), expected, atol=1e-3)

@@ -428,8 +428,8 @@ def _load_background(path: str | Path | None, notes: list[str], strict: bool) ->
     try:
         return read_background(path)
     except InputError as exc:
-        if strict:
-            raise
+        if strict:  # an error without a file (OpenCV missing) names the background
+            raise exc if exc.path is not None else InputError(exc.message, path, param=exc.param) from None
         notes.append(f"no photo shown: {exc}")
         return None
 
