@@ -23,6 +23,7 @@ import pytest
 from candidefit.cli.app import main
 from candidefit.errors import InputError
 from candidefit.geometry.rotations import rotation_from_euler
+from candidefit.io.tables import short_column_names
 from candidefit.view import load_scene, page_data, render_page, serve_page
 from candidefit.view.page import sparse_columns
 from view_inputs import EINSTEIN_SIZE, JAW_STEP, ROLL_STEP_DEG, einstein_face, write_result, write_track
@@ -109,17 +110,6 @@ def test_track_frames_carry_the_pose_and_units(tmp_path, model, einstein):
     np.testing.assert_allclose(_project(scene.frames[0].projection, v) + pp, cam.project(v), atol=1e-3)
 
 
-def _short_names(model) -> dict[str, str]:
-    """The short column names of the track table (pose_Rx = pitch, pose_Ry = yaw, pose_Rz = roll,
-    SUk, the animation units' ids)."""
-    names = {"pitch_deg": "pose_Rx", "yaw_deg": "pose_Ry", "roll_deg": "pose_Rz",
-             "tx": "pose_Tx", "ty": "pose_Ty", "tz": "pose_Tz"}
-    names.update({f"shape:{n}": f"SU{k}" for k, n in enumerate(model.shape_unit_names)})
-    names.update({f"animation:{n}": i for n, i in zip(model.animation_unit_names, model.animation_unit_ids,
-                                                       strict=True)})
-    return names
-
-
 def _rewrite_header(path: Path, out: Path, rename=None, drop=()) -> Path:
     with path.open(newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
@@ -133,7 +123,7 @@ def _rewrite_header(path: Path, out: Path, rename=None, drop=()) -> Path:
 def test_short_column_names_give_the_same_page(tmp_path, model, einstein):
     _, face = einstein
     long_path = write_track(face, model, tmp_path)
-    short_path = _rewrite_header(long_path, tmp_path / "short.csv", _short_names(model))
+    short_path = _rewrite_header(long_path, tmp_path / "short.csv", short_column_names(model))
     long_frames = page_data(load_scene(long_path, model), model)["frames"]
     short_frames = page_data(load_scene(short_path, model), model)["frames"]
     assert short_frames == long_frames and len(long_frames) == 6
@@ -204,8 +194,8 @@ def test_a_result_of_another_model_or_a_broken_one_is_one_line(tmp_path, shared_
     ("x_track.json", '{"video": "clip.mp4"}', "a track manifest: view its NAME_track.csv"),
     ("x.json", '{"faces": []}', "x.json: the result has no fitted face"),
     ("x.csv", "", "x.csv: not a candidefit track table: the file is empty"),
-    ("x.csv", "frame,time_s\n0,0\n", "x.csv: not a candidefit track table: missing the column(s) 'face_found'; "
-     "'yaw_deg' or 'pose_Ry'; 'pitch_deg' or 'pose_Rx' and 86 more"),
+    ("x.csv", "frame,time_s\n0,0\n", "x.csv: not a candidefit track table of this model (long names): missing "
+     "columns face_found, box_x0, box_y0, box_x1, box_y1 … (98 in all)"),
     ("x.txt", "hello", "x.txt: cannot view a .txt file: give a result .json"),
 ])
 def test_bad_files_are_one_line(tmp_path, model_path, capsys, name, text, expected):
@@ -220,7 +210,8 @@ def test_a_table_without_a_unit_column_names_it(tmp_path, model, model_path, ein
     broken = _rewrite_header(path, tmp_path / "broken.csv", drop=("animation:AUV11 Jaw drop (AU26/27)",))
     rc, err = _run(["view", str(broken), "--model", str(model_path)], capsys)
     assert rc == 2 and err.count("\n") == 1
-    assert err.strip().endswith("missing the column(s) 'animation:AUV11 Jaw drop (AU26/27)' or 'AUV11'")
+    assert err.strip().endswith(f"{broken}: not a candidefit track table of this model (long names): missing columns "
+                                "animation:AUV11 Jaw drop (AU26/27)")
 
 
 def test_a_face_out_of_range_is_named(tmp_path, shared_dir, model, model_path, capsys):

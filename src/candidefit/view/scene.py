@@ -7,8 +7,8 @@ reprojection error; plus the photo or the video's first frame as JPEG bytes when
 :func:`load_scene` picks the reader by the file's suffix (:data:`READERS`).
 
 A track table is read with its long column names (``yaw_deg``, ``shape:Head height``,
-``animation:AUV11 Jaw drop (AU26/27)``, :func:`candidefit.photo.pipeline.table_columns`) or the
-short ones (``pose_Ry``, ``SU0``, ``AUV11``); its pose is the head pose's pinhole camera
+``animation:AUV11 Jaw drop (AU26/27)``) or the short ones (``pose_Ry``, ``SU0``, ``AUV11``), both
+of :mod:`candidefit.io.tables`; its pose is the head pose's pinhole camera
 (focal length ``scale_or_focal``, principal point at the image centre, as
 :meth:`candidefit.fit.result.FitResult.estimate_head_pose` places it).
 """
@@ -249,38 +249,25 @@ def _beside(path: Path, name: str) -> Path | None:
 
 # --- the track table ------------------------------------------------------------------------
 
-#: Each quantity read from a track table, and the column names it may have (long, then short).
-_TRACK_COLUMNS: dict[str, tuple[str, ...]] = {
-    "frame": ("frame",), "time_s": ("time_s", "timestamp"), "face_found": ("face_found",),
-    "yaw": ("yaw_deg", "pose_Ry"), "pitch": ("pitch_deg", "pose_Rx"), "roll": ("roll_deg", "pose_Rz"),
-    "tx": ("tx", "pose_Tx"), "ty": ("ty", "pose_Ty"), "tz": ("tz", "pose_Tz"),
-    "focal": ("scale_or_focal",), "e_flip": ("e_flip",), "error_px": ("reprojection_rmse_px",),
-}
+#: The long column (:func:`candidefit.io.tables.long_columns`) of each quantity the viewer reads.
+_TRACK_COLUMNS = {"frame": "frame", "time_s": "time_s", "face_found": "face_found",
+                  "yaw": "yaw_deg", "pitch": "pitch_deg", "roll": "roll_deg", "tx": "tx", "ty": "ty", "tz": "tz",
+                  "focal": "scale_or_focal", "e_flip": "e_flip", "error_px": "reprojection_rmse_px"}
 
 
-def _unit_columns(model: CandideModel) -> dict[str, tuple[str, ...]]:
-    """The unit columns of a track table: ``shape:NAME`` or ``SUk``, ``animation:NAME`` or the id."""
-    cols: dict[str, tuple[str, ...]] = {f"s{k}": (f"shape:{n}", f"SU{k}") for k, n in enumerate(model.shape_unit_names)}
-    cols.update({f"a{k}": (f"animation:{n}", i)
-                 for k, (n, i) in enumerate(zip(model.animation_unit_names, model.animation_unit_ids, strict=True))})
-    return cols
+def _column_indices(header: Sequence[str], model: CandideModel, path: Path) -> dict[str, int]:
+    """The header's index of each quantity read (:data:`_TRACK_COLUMNS`; ``s{k}``, ``a{k}``: the
+    units), for the long or the short column names (:func:`candidefit.io.tables.check_columns`,
+    which raises naming the missing columns)."""
+    from candidefit.io.tables import check_columns, long_columns, short_column_names
 
-
-def _resolve(header: Sequence[str], wanted: Mapping[str, tuple[str, ...]], path: Path) -> dict[str, int]:
-    """Column index of each wanted quantity; InputError naming the first missing columns."""
+    naming = check_columns(header, model, path)
+    names = short_column_names(model) if naming == "short" else {c: c for c in long_columns(model)}
     where = {name: k for k, name in enumerate(header)}
-    found: dict[str, int] = {}
-    missing: list[str] = []
-    for key, names in wanted.items():
-        k = next((where[n] for n in names if n in where), None)
-        if k is None:
-            missing.append(" or ".join(repr(n) for n in names))
-        else:
-            found[key] = k
-    if missing:
-        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-        raise InputError(f"not a candidefit track table: missing the column(s) {'; '.join(missing[:3])}{more}", path)
-    return found
+    cols = {key: where[names[long]] for key, long in _TRACK_COLUMNS.items()}
+    cols.update({f"s{k}": where[names[f"shape:{n}"]] for k, n in enumerate(model.shape_unit_names)})
+    cols.update({f"a{k}": where[names[f"animation:{n}"]] for k, n in enumerate(model.animation_unit_names)})
+    return cols
 
 
 def _true(text: str) -> bool:
@@ -349,7 +336,7 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if not rows:
         raise InputError("not a candidefit track table: the file is empty", path)
     header = [h.strip() for h in rows[0]]
-    cols = _resolve(header, {**_TRACK_COLUMNS, **_unit_columns(model)}, path)
+    cols = _column_indices(header, model, path)
     body = [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
     if not body:
         raise InputError("the track table has no frame rows", path)
