@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
-from candidefit.geometry.cameras import camera_class
+from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 
@@ -55,7 +56,7 @@ def _real_array(value, name: str) -> np.ndarray:
         raise InputError(f"{name} must be a numeric array: {exc}", param=name) from None
     kind = a.dtype.kind
     if kind == "f" or (kind in "iu" and a.dtype.itemsize >= 2):
-        return a.astype(float)
+        return a.astype(float)  # a copy: the caller's array is never aliased
     what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "Python objects",
             "i": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
             "u": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
@@ -73,6 +74,8 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     if f_all.shape[0] != scheme.n_points:
         raise InputError(f"{f_all.shape[0]} landmarks given, but the scheme {scheme.name!r} has "
                          f"{scheme.n_points} points", param="landmarks")
+    if f_all.size and float(np.abs(f_all).max()) <= COORDINATE_MAX_PX:  # the usual case: all finite, in range
+        return f_all
     if np.any(np.isinf(f_all)):
         bad = np.flatnonzero(np.any(np.isinf(f_all), axis=1))
         raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are infinite",
@@ -95,7 +98,15 @@ def _check_spread(f: np.ndarray, indices: np.ndarray) -> None:
         raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
                          f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
                          "(check 'spread': are they in pixels?)", param="landmarks")
-    sv = np.linalg.svd((f - f.mean(axis=0)) / rho, compute_uv=False)
+    c = (f - f.mean(axis=0)) / rho
+    # the usual case first: the 2x2 scatter's eigenvalues are the squared singular values; its
+    # rounding error (~1e-16 of the largest) cannot move a ratio this far above 1e-6 to below it
+    (sxx, sxy), (_, syy) = c.T @ c
+    half_gap = math.hypot(0.5 * (sxx - syy), sxy)
+    lo, hi = 0.5 * (sxx + syy) - half_gap, 0.5 * (sxx + syy) + half_gap
+    if hi > 0 and lo > 1e-6 * hi:  # sv[1] / sv[0] > 1e-3
+        return
+    sv = np.linalg.svd(c, compute_uv=False)
     if sv[1] <= 1e-6 * sv[0]:
         # one far-off point makes the rest look like a line: name it
         d = np.linalg.norm(f - np.median(f, axis=0), axis=1)
@@ -116,6 +127,9 @@ def _check_image_size(image_size) -> tuple[int, int] | None:
     """``image_size`` as two positive whole numbers (width, height), or InputError."""
     if image_size is None:
         return None
+    if type(image_size) is tuple and len(image_size) == 2 and all(
+            type(v) is int and 1 <= v <= COORDINATE_MAX_PX for v in image_size):
+        return image_size  # the usual case: two whole numbers in range (Python ints, not bools)
     try:
         bools = any(isinstance(v, (bool, np.bool_)) for v in image_size)
     except TypeError:  # not a sequence
@@ -217,6 +231,7 @@ class Fitter:
         self.term = self._setups[False].prior.term(self.options.prior, angle_deg=self.options.prior_angle,
                                                    hinge_weight=self.options.prior_hinge_weight)
         self._threads: Any = None  # threadpoolctl's controller, made at the first fit (not pickled)
+        self._prepared: dict[bool, _Prepared] = {}
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -238,6 +253,13 @@ class Fitter:
         if fixed_shape not in self._setups:
             self._setups[fixed_shape] = prepare(self.model, self.scheme, self.options, fix_shape=fixed_shape)
         return self._setups[fixed_shape]
+
+    def _prepared_for(self, fixed_shape: bool) -> _Prepared:
+        """What every fit of :meth:`setup` ``(fixed_shape)`` shares (made at its first use)."""
+        prep = self._prepared.get(fixed_shape)
+        if prep is None:
+            prep = self._prepared[fixed_shape] = _Prepared.of(self, self.setup(fixed_shape))
+        return prep
 
     # ------------------------------------------------------------------------------------------
     def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: InitialPoint | None = None,
@@ -269,14 +291,18 @@ class Fitter:
             Naming the argument (see :func:`candidefit.fit.fitting.fit_landmarks`).
         """
         t_start = time.perf_counter()
-        problem, f_all = self._problem(landmarks, image_size, initial, fixed_shape)
-        numeric: list[str] = []
-        with self._one_blas_thread(), checks.numeric_warnings(numeric):
-            state = self._run(problem)
-        return _build_result(self, problem, state, numeric, t_start)
+        prep, problem = self._problem(landmarks, image_size, initial, fixed_shape)
+        with self._one_blas_thread():
+            outcome = self._solve(problem, t_start)
+        return prep.result(problem.f, problem.image_size, outcome)
 
     def fit_many(self, batch: Iterable, jobs: int = 1) -> list[FitResult]:
         """Fit many faces, in ``jobs`` worker processes (one BLAS thread each).
+
+        Each worker holds this Fitter (its setup is not made again) and fits chunks of
+        consecutive faces; it sends back only the arrays and numbers of each fit, from which the
+        results are made here, in input order. The results are those of ``fit`` (and the same
+        for any ``jobs``, bit for bit, but for ``diagnostics.time_s``).
 
         Parameters
         ----------
@@ -295,28 +321,27 @@ class Fitter:
         InputError
             ``jobs`` is not a whole number >= 1, or a face's input is bad (the first).
         """
-        from threadpoolctl import threadpool_limits
+        from candidefit.util.workers import map_in_workers
 
         if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
             raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
-        tasks = [(i, *_batch_item(item)) for i, item in enumerate(batch)]
-        if jobs == 1 or len(tasks) <= 1:
-            with threadpool_limits(1):
-                return [self.fit(lm, size) for _, lm, size in tasks]
-        from candidefit.util.workers import run_in_workers
-
-        out: list = [None] * len(tasks)
-        for i, r in run_in_workers(_fit_task, tasks, min(int(jobs), len(tasks)), initializer=_set_worker_fitter,
-                                   initargs=(self,), what="a fit_many"):
-            if isinstance(r, InputError):
-                raise r
-            out[i] = r
-        return out
+        items = [_batch_item(item) for item in batch]
+        prep = self._prepared_for(False)
+        outcomes = map_in_workers(_fit_outcome, items, int(jobs), state=self, what="a fit_many")
+        results = []
+        for (landmarks, _), outcome in zip(items, outcomes, strict=True):
+            if isinstance(outcome, InputError):
+                raise outcome
+            # the feature points as the worker took them (its input was valid, so no checks again)
+            f = _real_array(landmarks, "landmarks")[prep.point_indices]
+            results.append(prep.result(f, outcome.image_size, outcome))
+        return results
 
     # the skeleton ---------------------------------------------------------------------------
-    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[Problem, np.ndarray]:
-        """Validate one fit's input and prepare its :class:`Problem`."""
-        model, options, kind = self.model, self.options, self.kind
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
+        """Validate one fit's input and prepare its :class:`Problem` (what depends only on the
+        setup, e.g. whether its points suffice for the camera, is worked out once, in :class:`_Prepared`)."""
+        model, options = self.model, self.options
         image_size = _check_image_size(image_size)
         f_all = _check_landmarks(landmarks, self.scheme)
         _check_initial(initial, model)
@@ -324,39 +349,45 @@ class Fitter:
             fixed_shape = _real_array(fixed_shape, "fixed_shape")
             if fixed_shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(fixed_shape)):
                 raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers", param="fixed_shape")
-        setup = self.setup(fixed_shape is not None)
+        prep = self._prepared_for(fixed_shape is not None)
+        setup = prep.setup
         f = f_all[setup.point_indices]
-        if not np.all(np.isfinite(f)):
+        all_finite = bool(np.isfinite(f_all).all())
+        if not all_finite and not np.all(np.isfinite(f)):
             bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
             raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
                              param="landmarks")
-        camera = camera_class(kind)
-        n_needed = camera.min_points
-        if f.shape[0] < n_needed:
-            raise InputError(f"{f.shape[0]} feature points with model vertices; the {kind} camera needs "
-                             f"at least {n_needed}", param="landmarks")
+        if prep.too_few is not None:
+            raise InputError(prep.too_few, param="landmarks")
         _check_spread(f, setup.point_indices)
-        if camera.needs_3d_points and not setup.spans_3d:
-            raise InputError(f"the model vertices of the {setup.point_indices.size} feature points lie on one "
-                             f"plane; the {kind} camera cannot be estimated from them", param="scheme")
+        if prep.planar is not None:
+            raise InputError(prep.planar, param="scheme")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
-        K = setup.basis.shape[2]
-        p0 = np.zeros(K)
+        p0 = np.zeros(prep.n_parameters)
         camera0 = None
         if initial is not None:
             p0[:setup.n_shape] = initial.shape
             p0[setup.n_shape:] = initial.animation
-            keep = np.zeros(K, dtype=bool)
-            keep[setup.free] = True
-            p0[~keep] = 0.0
-            if getattr(initial.camera, "kind", None) == kind:
+            p0[~prep.free_mask] = 0.0
+            if getattr(initial.camera, "kind", None) == self.kind:
                 camera0 = initial.camera
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
         # the face size for the scale-invariant prior weight: every given (finite) feature point
-        given = f_all[np.all(np.isfinite(f_all), axis=1)]
-        lam = effective_lambda(given, options.lambda_t, options.scale_invariant) if self.method.prior else 0.0
-        return Problem(setup, f, options, kind, image_size, p0, camera0, lam, self.term), f_all
+        lam = 0.0
+        if self.method.prior:
+            given = f_all if all_finite else f_all[np.all(np.isfinite(f_all), axis=1)]
+            lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
+        return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term)
+
+    def _solve(self, problem: Problem, t_start: float) -> _Outcome:
+        """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
+        caller set them)."""
+        numeric: list[str] = []
+        with checks.numeric_warnings(numeric):
+            state = self._run(problem)
+            measured = _measures(problem, state)
+        return _outcome(problem, state, measured, numeric, t_start)
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""
@@ -407,41 +438,126 @@ class Fitters:
                                                        fixed_shape=fixed_shape)
 
 
-def _build_result(fitter: Fitter, pb: Problem, state: FitState, numeric: list, t_start: float) -> FitResult:
-    """The :class:`FitResult` of a procedure's state (checked: :func:`candidefit.fit.checks.fit_checks`).
+class _Outcome(NamedTuple):
+    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the
+    rest, names, subsets, the mesh's triangles, is the Fitter's). A fit_many worker sends these
+    back (a few arrays pickle in microseconds, a whole result in hundreds)."""
 
-    The projected landmarks are ``state.camera.project(state.model_points)`` for every method, and
-    ``mse_px2`` their mean squared distance to the feature points."""
-    setup, options, method, model = pb.setup, pb.options, fitter.method, fitter.model
-    camera, p, X, f = state.camera, state.p, state.model_points, pb.f
-    with checks.numeric_warnings(numeric):
-        proj = camera.project(X)
-        d = proj - f
-        mse = float(np.mean(np.sum(d * d, axis=1)))
-        g_value, flips, flips_w = setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
-    warns, converged = checks.fit_checks(camera, X, f, proj, mse, p, pb.image_size, state.converged,
+    p: np.ndarray
+    camera: Camera
+    model_points: np.ndarray
+    projected: np.ndarray
+    mse: float
+    prior: float
+    e_flip: int
+    e_flipw: float
+    history: tuple
+    iterations: int
+    converged: bool
+    warnings: tuple
+    lambda_used: float
+    image_size: tuple[int, int] | None
+    time_s: float
+
+
+def _measures(pb: Problem, state: FitState) -> tuple:
+    """``(projected, mse, (g, e_flip, e_flipw))`` of a procedure's state: the projected landmarks
+    ``state.camera.project(state.model_points)`` (every method), ``mse_px2`` their mean squared
+    distance to the feature points, ``g(T̂)`` (Eq. 9) and the fold counts."""
+    proj = state.camera.project(state.model_points)
+    d = proj - pb.f
+    mse = float(np.mean(np.sum(d * d, axis=1)))
+    p = state.p
+    return proj, mse, pb.setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
+
+
+def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float) -> _Outcome:
+    """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
+    (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit)."""
+    proj, mse, (g_value, flips, flips_w) = measured
+    camera, p, X = state.camera, state.p, state.model_points
+    warns, converged = checks.fit_checks(camera, X, pb.f, proj, mse, p, pb.image_size, state.converged,
                                          state.iterations, numeric)
-    ks = setup.n_shape
-    parameters = FitParameters.for_model(
-        model, p[:ks].copy(), p[ks:].copy(),
-        estimated_shape=tuple(int(i) for i in setup.free if i < ks),
-        estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
-        non_estimable_shape=setup.shape_split.non_estimable,
-        non_estimable_animation=setup.non_estimable_animation,
-        shape_subsets=setup.shape_split.subsets,
-        animation_subsets=setup.animation_split.subsets)
-    diagnostics = FitDiagnostics(
-        mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
-        e_flip=flips, e_flipw=flips_w, prior=g_value, cost_history=tuple(state.history),
-        iterations=state.iterations, converged=converged, time_s=time.perf_counter() - t_start,
-        lambda_t=options.lambda_t if method.prior else 0.0, lambda_t_effective=state.lambda_used,
-        lambda_c=options.lambda_c, contour=options.contour, fit_warnings=tuple(warns))
-    mesh = FitMesh(v_hat=model.vertices + (setup.basis @ p), triangles=model.triangles, model_points=X,
-                   landmarks=f, projected_landmarks=proj, landmark_indices=setup.point_indices.copy())
-    return FitResult(
-        method=method.name if options.camera in (None, method.camera) else f"{method.name}[{pb.kind}]",
-        camera=camera, parameters=parameters, diagnostics=diagnostics, mesh=mesh,
-        image_size=pb.image_size, focal_length=options.focal_length)
+    return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,
+                    converged, tuple(warns), state.lambda_used, pb.image_size, time.perf_counter() - t_start)
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """What every fit of one Fitter and setup shares, worked out once: the setup's checks of
+    the camera (enough points, not planar), the parameter names, ids and subsets of its results,
+    the method's name. :meth:`result` makes a :class:`FitResult` of an :class:`_Outcome`."""
+
+    setup: FitSetup
+    model: CandideModel
+    point_indices: np.ndarray
+    free_mask: np.ndarray
+    n_parameters: int
+    too_few: str | None
+    planar: str | None
+    method_name: str
+    lambda_t: float
+    lambda_c: float
+    contour: str
+    focal_length: float | None
+    parameter_fields: dict
+
+    @classmethod
+    def of(cls, fitter: Fitter, setup: FitSetup) -> _Prepared:
+        """The shared part of ``fitter``'s fits with ``setup``."""
+        model, options, method, kind = fitter.model, fitter.options, fitter.method, fitter.kind
+        camera = camera_class(kind)
+        n = setup.point_indices.size
+        too_few = (None if n >= camera.min_points else
+                   f"{n} feature points with model vertices; the {kind} camera needs at least {camera.min_points}")
+        planar = (f"the model vertices of the {n} feature points lie on one plane; the {kind} camera cannot be "
+                  "estimated from them") if camera.needs_3d_points and not setup.spans_3d else None
+        K = setup.basis.shape[2]
+        ks = setup.n_shape
+        free_mask = np.zeros(K, dtype=bool)
+        free_mask[setup.free] = True
+        fields = dict(
+            shape_names=model.shape_unit_names, animation_names=model.animation_unit_names,
+            shape_ids=model.shape_unit_ids, animation_ids=model.animation_unit_ids,
+            estimated_shape=tuple(int(i) for i in setup.free if i < ks),
+            estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
+            non_estimable_shape=setup.shape_split.non_estimable,
+            non_estimable_animation=setup.non_estimable_animation,
+            shape_subsets=setup.shape_split.subsets,
+            animation_subsets=setup.animation_split.subsets)
+        name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
+        return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
+                   options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
+                   options.focal_length, fields)
+
+    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
+        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
+
+        Parameters
+        ----------
+        f : ndarray (n, 2)
+            The feature points used (``landmarks[point_indices]``).
+        image_size : (int, int) or None
+        out : _Outcome
+
+        Returns
+        -------
+        FitResult
+        """
+        ks, p, mse = self.setup.n_shape, out.p, out.mse
+        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields)
+        diagnostics = FitDiagnostics(
+            mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
+            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
+            iterations=out.iterations, converged=out.converged, time_s=out.time_s,
+            lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.lambda_c,
+            contour=self.contour, fit_warnings=out.warnings)
+        model = self.model
+        mesh = FitMesh(v_hat=model.vertices + (self.setup.basis @ p), triangles=model.triangles,
+                       model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
+                       landmark_indices=self.point_indices.copy())
+        return FitResult(method=self.method_name, camera=out.camera, parameters=parameters,
+                         diagnostics=diagnostics, mesh=mesh, image_size=image_size, focal_length=self.focal_length)
 
 
 # ------------------------------------------------------------------------------------------
@@ -455,20 +571,14 @@ def _batch_item(item) -> tuple:
     return item, None
 
 
-#: The Fitter of a fit_many worker process (set by its initializer, read by :func:`_fit_task`).
-_worker_fitter: Fitter | None = None
-
-
-def _set_worker_fitter(fitter: Fitter) -> None:
-    global _worker_fitter
-    _worker_fitter = fitter
-
-
-def _fit_task(task):
-    """``(index, result)`` of a fit_many task ``(index, landmarks, image_size)``; a bad input is
-    returned (as the InputError), for the caller to raise."""
-    i, landmarks, image_size = task
+def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
+    """The :class:`_Outcome` of fitting a fit_many item ``(landmarks, image_size)`` with ``fitter``
+    (BLAS threads as the worker set them); a bad input is returned (as the InputError), for the
+    caller to raise."""
+    landmarks, image_size = item
+    t_start = time.perf_counter()
     try:
-        return i, _worker_fitter.fit(landmarks, image_size)
+        _, problem = fitter._problem(landmarks, image_size, None, None)
+        return fitter._solve(problem, t_start)
     except InputError as exc:
-        return i, exc
+        return exc

@@ -6,6 +6,11 @@ results as they finish, with the interrupt handling both experiments need: Ctrl-
 reaches the whole process group, so the workers ignore it and the caller alone handles it; it is
 held back while the workers are forked; on Ctrl-C or any error the queued tasks are cancelled and
 the running workers terminated at once; a worker that dies is one :class:`CandidefitError`.
+
+:func:`map_in_workers` is the map both ``Fitter.fit_many`` and ``candidefit evaluate`` run on:
+each worker holds one ``state`` object (a Fitter, the evaluation's Fitters), given once when it
+starts (inherited through ``fork``, not pickled per task), the tasks go in chunks and the results
+come back in input order, so the output does not depend on the number of workers.
 """
 
 from __future__ import annotations
@@ -15,10 +20,11 @@ from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
+from typing import Any
 
 from candidefit.errors import CandidefitError
 
-__all__ = ["run_in_workers", "usable_cpus"]
+__all__ = ["map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
 
 
 def usable_cpus() -> int:
@@ -42,6 +48,103 @@ def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters:
     threadpool_limits(1)  # in force for the worker's life (nothing restores it)
     if initializer is not None:
         initializer(*initargs)
+
+
+#: The state of this worker process for :func:`map_in_workers` (set by its initializer).
+_worker_state: list = []
+
+
+def _set_worker_state(state: Any) -> None:
+    _worker_state[:] = [state]
+
+
+def _run_chunk(chunk: tuple[int, Callable, Sequence]) -> tuple[int, list]:
+    """``(start, [fn(state, t) for t in tasks])`` of a chunk ``(start, fn, tasks)``, with this worker's state."""
+    start, fn, tasks = chunk
+    state = _worker_state[0]
+    return start, [fn(state, t) for t in tasks]
+
+
+def chunk_size_for(n_tasks: int, jobs: int, per_worker: int = 8, largest: int = 256) -> int:
+    """The chunk size :func:`map_in_workers` uses by default: about ``per_worker`` chunks per
+    worker (so a slow worker does not hold the others up at the end), at most ``largest`` tasks.
+
+    Parameters
+    ----------
+    n_tasks, jobs : int
+    per_worker, largest : int
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    return max(1, min(largest, -(-int(n_tasks) // max(1, int(jobs) * per_worker))))
+
+
+def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, chunk_size: int | None = None,
+                   progress: Callable[[int, int], None] | None = None, what: str = "an evaluation") -> list:
+    """``[fn(state, t) for t in tasks]``, computed by ``jobs`` worker processes (one BLAS thread
+    each; in this process, with one BLAS thread, when ``jobs`` is 1 or there is one task).
+
+    Every worker gets ``state`` once, at its start, and runs chunks of ``chunk_size``
+    consecutive tasks; the results are put back in input order, so (for a deterministic ``fn``)
+    the output is the same for any ``jobs``. Ctrl-C and errors behave as in :func:`run_in_workers`
+    (the workers are terminated at once).
+
+    Parameters
+    ----------
+    fn : callable(state, task)
+        A module-level function (picklable).
+    tasks : sequence
+    jobs : int
+        Worker processes (at most one per task is started).
+    state : object, optional
+        What each worker holds (e.g. a Fitter, with its precomputed setup).
+    chunk_size : int, optional
+        Tasks per chunk; default :func:`chunk_size_for`.
+    progress : callable(done, total), optional
+        Called in this process after each chunk (in the order they finish).
+    what : str
+        Names the pool in the error of a dead worker.
+
+    Returns
+    -------
+    list
+        ``fn(state, task)`` of every task, in the order of ``tasks``.
+
+    Raises
+    ------
+    CandidefitError
+        A worker process died.
+    """
+    from contextlib import closing
+
+    tasks = list(tasks)
+    total = len(tasks)
+    if jobs <= 1 or total <= 1:
+        from threadpoolctl import threadpool_limits
+
+        out = []
+        with threadpool_limits(1):
+            for t in tasks:
+                out.append(fn(state, t))
+                if progress is not None:
+                    progress(len(out), total)
+        return out
+    jobs = min(int(jobs), total)
+    size = chunk_size_for(total, jobs) if chunk_size is None else max(1, int(chunk_size))
+    chunks = [(i, fn, tasks[i:i + size]) for i in range(0, total, size)]
+    parts: dict[int, list] = {}
+    done = 0
+    results = run_in_workers(_run_chunk, chunks, jobs, initializer=_set_worker_state, initargs=(state,), what=what)
+    with closing(results):  # an exception here (Ctrl-C during progress) also terminates the workers at once
+        for start, part in results:
+            parts[start] = part
+            done += len(part)
+            if progress is not None:
+                progress(done, total)
+    return [r for start in sorted(parts) for r in parts[start]]
 
 
 def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
