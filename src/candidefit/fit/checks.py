@@ -99,12 +99,13 @@ class FitWarning(str):
 def rms_radius(points: np.ndarray) -> float:
     """RMS distance of points (M, 2) from their centroid, ``sqrt(mean ‖f − f̄‖²)`` (scaled
     first, so that tiny or huge coordinates neither underflow nor overflow)."""
-    d = points - points.mean(axis=0)
+    n = len(points)
+    d = points - (np.add.reduce(points, axis=0) / n if n else points.mean(axis=0))  # = points.mean(axis=0)
     m = float(np.abs(d).max(initial=0.0))
     if not m > 0:
         return 0.0 if m == 0 else math.nan
     d = d / m
-    return m * float(math.sqrt(np.mean(np.sum(d * d, axis=1))))
+    return m * float(math.sqrt(float(np.add.reduce(np.add.reduce(d * d, axis=1))) / n))
 
 
 @contextmanager
@@ -137,7 +138,7 @@ def _finite_values(camera, *arrays) -> bool:
         P = np.asarray(camera.matrix, dtype=float)
     except Exception:  # noqa: BLE001 - a camera that cannot even form its matrix is not finite
         return False
-    return bool(np.all(np.isfinite(P)) and all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays))
+    return bool(np.isfinite(P).all() and all(np.isfinite(np.asarray(a, dtype=float)).all() for a in arrays))
 
 
 def _camera_checks(camera, X: np.ndarray, image_size) -> list[FitWarning]:
@@ -148,7 +149,8 @@ def _camera_checks(camera, X: np.ndarray, image_size) -> list[FitWarning]:
 
 
 def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: float, p: np.ndarray,
-               image_size, converged: bool, iterations: int, numeric: list) -> tuple[list[FitWarning], bool]:
+               image_size, converged: bool, iterations: int, numeric: list,
+               rho: float | None = None) -> tuple[list[FitWarning], bool]:
     """The checks made when a fit ends.
 
     Parameters
@@ -168,6 +170,8 @@ def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: floa
     iterations : int
     numeric : list of str
         Messages of the RuntimeWarnings caught during the fit (:func:`numeric_warnings`).
+    rho : float, optional
+        ``rms_radius(f)``, when the caller has it already.
 
     Returns
     -------
@@ -178,7 +182,7 @@ def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: floa
     out: list[FitWarning] = []
     if numeric:
         out.append(FitWarning("numerical_warning", "; ".join(numeric)))
-    if not _finite_values(camera, X, proj, p, [mse]):
+    if not (math.isfinite(mse) and _finite_values(camera, X, proj, p)):
         out.append(FitWarning("non_finite", "the fitted camera, parameters or projected points contain "
                               "NaN or infinite values; the result is not usable"))
         return out, False
@@ -191,7 +195,7 @@ def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: floa
         if outside.any():
             out.append(FitWarning("landmarks_outside_image", f"{int(outside.sum())} of {len(f)} feature points "
                                   f"lie more than {m:.0f} px outside the {w} x {h} image"))
-    rho = rms_radius(f)
+    rho = rms_radius(f) if rho is None else rho
     rmse = math.sqrt(mse)
     if rmse > MAX_RMSE_RATIO * rho:
         out.append(FitWarning("large_reprojection_error", f"RMS reprojection error {rmse:.3g} px is "

@@ -74,7 +74,8 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     if f_all.shape[0] != scheme.n_points:
         raise InputError(f"{f_all.shape[0]} landmarks given, but the scheme {scheme.name!r} has "
                          f"{scheme.n_points} points", param="landmarks")
-    if f_all.size and float(np.abs(f_all).max()) <= COORDINATE_MAX_PX:  # the usual case: all finite, in range
+    # the usual case: every given (non-NaN) coordinate finite and in range (fmax skips NaN)
+    if f_all.size and float(np.fmax.reduce(np.abs(f_all), axis=None)) <= COORDINATE_MAX_PX:
         return f_all
     if np.any(np.isinf(f_all)):
         bad = np.flatnonzero(np.any(np.isinf(f_all), axis=1))
@@ -88,17 +89,24 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     return f_all
 
 
-def _check_spread(f: np.ndarray, indices: np.ndarray) -> None:
-    """InputError (``param='landmarks'``) when the used feature points f (n, 2) are too close
-    together for their coordinates' precision, or (nearly) on one line; names the check and,
-    when one point alone spoils the spread, that point (``indices``: their scheme indices)."""
+def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
+    """The RMS radius of the used feature points f (n, 2) (:func:`candidefit.fit.checks.rms_radius`);
+    InputError (``param='landmarks'``) when they are too close together for their coordinates'
+    precision, or (nearly) on one line; names the check and, when one point alone spoils the
+    spread, that point (``indices``: their scheme indices)."""
     rho = checks.rms_radius(f)
+    _check_spread_of(f, indices, rho)
+    return rho
+
+
+def _check_spread_of(f: np.ndarray, indices: np.ndarray, rho: float) -> None:
+    """:func:`_check_spread` with the RMS radius ``rho`` of ``f``."""
     need = max(MIN_RADIUS_PX, MIN_RELATIVE_SPREAD * float(np.abs(f).max()))
     if not rho >= need:
         raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
                          f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
                          "(check 'spread': are they in pixels?)", param="landmarks")
-    c = (f - f.mean(axis=0)) / rho
+    c = (f - np.add.reduce(f, axis=0) / len(f)) / rho  # centred (f.mean(axis=0), the same digits), scaled
     # the usual case first: the 2x2 scatter's eigenvalues are the squared singular values; its
     # rounding error (~1e-16 of the largest) cannot move a ratio this far above 1e-6 to below it
     (sxx, sxy), (_, syy) = c.T @ c
@@ -184,7 +192,9 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
     """
     if not scale_invariant:
         return float(lambda_t)
-    rho2 = float(np.mean(np.sum((f - f.mean(axis=0)) ** 2, axis=1)))
+    n = len(f)
+    c = f - np.add.reduce(f, axis=0) / n  # f.mean(axis=0), the same digits, without np.mean's overhead
+    rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / n
     return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
 
 
@@ -291,10 +301,10 @@ class Fitter:
             Naming the argument (see :func:`candidefit.fit.fitting.fit_landmarks`).
         """
         t_start = time.perf_counter()
-        prep, problem = self._problem(landmarks, image_size, initial, fixed_shape)
+        prep, posed = self._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
-            outcome = self._solve(problem, t_start)
-        return prep.result(problem.f, problem.image_size, outcome)
+            outcome = self._solve(posed, t_start)
+        return prep.result(posed.problem.f, outcome.image_size, outcome)
 
     def fit_many(self, batch: Iterable, jobs: int = 1) -> list[FitResult]:
         """Fit many faces, in ``jobs`` worker processes (one BLAS thread each).
@@ -338,7 +348,7 @@ class Fitter:
         return results
 
     # the skeleton ---------------------------------------------------------------------------
-    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, _Posed]:
         """Validate one fit's input and prepare its :class:`Problem` (what depends only on the
         setup, e.g. whether its points suffice for the camera, is worked out once, in :class:`_Prepared`)."""
         model, options = self.model, self.options
@@ -353,13 +363,13 @@ class Fitter:
         setup = prep.setup
         f = f_all[setup.point_indices]
         all_finite = bool(np.isfinite(f_all).all())
-        if not all_finite and not np.all(np.isfinite(f)):
+        if not all_finite and not np.isfinite(f).all():
             bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
             raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
                              param="landmarks")
         if prep.too_few is not None:
             raise InputError(prep.too_few, param="landmarks")
-        _check_spread(f, setup.point_indices)
+        rho = _check_spread(f, setup.point_indices)
         if prep.planar is not None:
             raise InputError(prep.planar, param="scheme")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
@@ -376,18 +386,19 @@ class Fitter:
         # the face size for the scale-invariant prior weight: every given (finite) feature point
         lam = 0.0
         if self.method.prior:
-            given = f_all if all_finite else f_all[np.all(np.isfinite(f_all), axis=1)]
+            given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
-        return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term)
+        return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term), rho)
 
-    def _solve(self, problem: Problem, t_start: float) -> _Outcome:
+    def _solve(self, posed: _Posed, t_start: float) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
         caller set them)."""
         numeric: list[str] = []
+        problem = posed.problem
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
-        return _outcome(problem, state, measured, numeric, t_start)
+        return _outcome(problem, state, measured, numeric, t_start, posed.rho)
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""
@@ -438,6 +449,13 @@ class Fitters:
                                                        fixed_shape=fixed_shape)
 
 
+class _Posed(NamedTuple):
+    """A validated fit: its :class:`Problem` and the feature points' RMS radius (for the checks)."""
+
+    problem: Problem
+    rho: float
+
+
 class _Outcome(NamedTuple):
     """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the
     rest, names, subsets, the mesh's triangles, is the Fitter's). A fit_many worker sends these
@@ -471,13 +489,15 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
 
 
-def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float) -> _Outcome:
+def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float,
+             rho: float | None = None) -> _Outcome:
     """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
-    (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit)."""
+    (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit;
+    ``rho``: the feature points' RMS radius, if known)."""
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
     warns, converged = checks.fit_checks(camera, X, pb.f, proj, mse, p, pb.image_size, state.converged,
-                                         state.iterations, numeric)
+                                         state.iterations, numeric, rho=rho)
     return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,
                     converged, tuple(warns), state.lambda_used, pb.image_size, time.perf_counter() - t_start)
 
@@ -578,7 +598,7 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
     landmarks, image_size = item
     t_start = time.perf_counter()
     try:
-        _, problem = fitter._problem(landmarks, image_size, None, None)
-        return fitter._solve(problem, t_start)
+        _, posed = fitter._problem(landmarks, image_size, None, None)
+        return fitter._solve(posed, t_start)
     except InputError as exc:
         return exc

@@ -35,17 +35,23 @@ def usable_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list) -> None:
+def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list, controller: Any) -> None:
     """Worker set-up: SIGINT ignored (the caller alone handles Ctrl-C and terminates the
-    workers), the caller's warning filters, one BLAS thread, then ``initializer(*initargs)``."""
+    workers), the caller's warning filters, one BLAS thread, then ``initializer(*initargs)``.
+
+    ``controller``: the caller's threadpoolctl controller (a forked worker inherits it: setting
+    the limit through it costs about 1 ms, making a new one in the worker about 9 ms), or None."""
     import signal
     import warnings
 
-    from threadpoolctl import threadpool_limits
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     warnings.filters[:] = warning_filters  # type: ignore[index]  # typeshed: a Sequence; it is a list
-    threadpool_limits(1)  # in force for the worker's life (nothing restores it)
+    if controller is not None:
+        controller.limit(limits=1)  # in force for the worker's life (nothing restores it)
+    else:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
     if initializer is not None:
         initializer(*initargs)
 
@@ -178,13 +184,19 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
     CandidefitError
         A worker process died (out of memory, a signal).
     """
+    import multiprocessing
     import warnings
 
+    controller = None
+    if multiprocessing.get_start_method() == "fork":  # inherited, not pickled
+        from threadpoolctl import ThreadpoolController
+
+        controller = ThreadpoolController()
     ex = None
     try:
         with _sigint_deferred():  # the workers are forked in here
             ex = ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
-                                     initargs=(initializer, tuple(initargs), list(warnings.filters)))
+                                     initargs=(initializer, tuple(initargs), list(warnings.filters), controller))
             futures = [ex.submit(fn, t) for t in tasks]
         for fut in as_completed(futures):
             try:
