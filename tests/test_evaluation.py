@@ -405,7 +405,7 @@ def test_sigint_is_held_back_while_workers_are_forked():
         signal.signal(signal.SIGINT, before)
 
 
-def _die(task):
+def _die(worker, task):
     import os
 
     os._exit(9)

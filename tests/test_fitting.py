@@ -368,6 +368,96 @@ def test_fit_many_in_workers_equals_one_by_one(model):
         fitter.fit_many(bad, jobs=2)
 
 
+def _dict_without_time(r):
+    d = r.to_dict()
+    assert d.pop("time_s") >= 0
+    return d
+
+
+def test_fit_many_chunks_keep_input_order_bit_for_bit(model):
+    """More faces than one chunk: the results come back in input order and, but for the times,
+    are those of ``fit`` bit for bit (the JSON form, floats as their repr), for 1 and 2 workers."""
+    from candidefit.util.workers import chunk_size_for
+
+    scheme = get_scheme("ibug68", model)
+    faces = []
+    for seed in range(5):
+        s, a, v, cam = _true_face(model, seed)
+        faces.append(_landmarks(scheme, cam, v, noise=0.5, seed=seed))
+    batch = [(faces[i % 5] + 3.0 * i, SIZE if i % 3 else None) for i in range(19)]
+    assert chunk_size_for(len(batch), 2) == 2  # 10 chunks over 2 workers
+    fitter = Fitter(model, scheme, method="DLT-S-lambda")
+    one = [json.dumps(_dict_without_time(fitter.fit(f, size))) for f, size in batch]
+    for jobs in (1, 2):
+        many = fitter.fit_many(batch, jobs=jobs)
+        assert [json.dumps(_dict_without_time(r)) for r in many] == one
+        assert [r.image_size for r in many] == [size for _, size in batch]
+        assert all(r.diagnostics.time_s > 0 for r in many)
+    # a bad face among many: its error (the first in input order), however the chunks fall
+    bad = list(batch)
+    bad[7] = (faces[0][:10], None)
+    bad[15] = (faces[0][:11], None)
+    with pytest.raises(InputError, match="10 landmarks given"):
+        fitter.fit_many(bad, jobs=2)
+
+
+def test_map_in_workers_state_chunks_and_order():
+    """The map of fit_many and evaluate: each worker's state given once, results in input order
+    for any chunk size and number of workers, progress after each chunk."""
+    from candidefit.util.workers import chunk_size_for, map_in_workers
+
+    tasks = list(range(23))
+    expected = [(7, t * t) for t in tasks]
+    for jobs, chunk in ((1, None), (2, None), (2, 1), (2, 5), (3, 100)):
+        seen: list = []
+        assert map_in_workers(_square_with_state, tasks, jobs, state=7, chunk_size=chunk,
+                              progress=lambda done, total, seen=seen: seen.append((done, total))) == expected
+        assert seen[-1] == (23, 23) and [d for d, _ in seen] == sorted(d for d, _ in seen)
+    assert map_in_workers(_square_with_state, [], 2, state=1) == []
+    assert [chunk_size_for(n, 2) for n in (1, 16, 17, 50, 10_000)] == [1, 1, 2, 4, 256]
+
+
+def _square_with_state(state, t):
+    return state, t * t
+
+
+def test_validation_fast_paths_refuse_what_the_full_checks_refuse(model):
+    """The checks' shortcuts (finite landmarks in range, a plainly 2D spread, a tuple image size)
+    take only inputs the full checks accept: NaN rows still pass, inf, far-off points, nearly
+    collinear points and bad sizes are still refused with their messages."""
+    from candidefit.fit import fitter as fitter_module
+
+    scheme = get_scheme("ibug68", model)
+    s, a, v, cam = _true_face(model, 0)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    assert np.isnan(f).any()  # iBUG-68 points without a model vertex
+    got = fitter_module._check_landmarks(f, scheme)
+    assert got is not f and np.array_equal(got, f, equal_nan=True)
+    for value, match in ((np.inf, "infinite"), (2e6, "within")):
+        g = f.copy()
+        g[30] = value
+        with pytest.raises(InputError, match=match):
+            fitter_module._check_landmarks(g, scheme)
+    assert fitter_module._check_image_size((640, 480)) == (640, 480)
+    assert fitter_module._check_image_size([640.0, np.int64(480)]) == (640, 480)
+    for bad in ((True, 480), (0, 480), (640, 2_000_000), (640.5, 480)):
+        with pytest.raises(InputError, match="image_size"):
+            fitter_module._check_image_size(bad)
+    # spread: ratios of the singular values either side of the limit 1e-6, and the shortcut's 1e-3
+    t = np.linspace(-50.0, 50.0, 40)
+    idx = np.arange(40)
+    for ratio, refused in ((1e-2, False), (1e-4, False), (1e-5, False), (1e-7, True), (0.0, True)):
+        pts = np.column_stack([t, ratio * t[::-1] * np.cos(t)]) + [300.0, 200.0]
+        sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+        assert (sv[1] <= 1e-6 * sv[0]) == refused
+        if refused:
+            with pytest.raises(InputError, match="collinear"):
+                fitter_module._check_spread(pts, idx)
+        else:
+            assert fitter_module._check_spread(pts, idx) == pytest.approx(float(np.sqrt(
+                np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1)))), rel=1e-12)
+
+
 def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
     from candidefit.fit import fitter as fitter_module
 

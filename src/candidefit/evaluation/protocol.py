@@ -41,9 +41,11 @@ pairs of its available points only (a per-face sub-scheme); the records also hol
 the parameters, and :func:`candidefit.evaluation.muct.summarise_muct` gives the summary (the
 paper's protocol, per camera, distributions, the consistency measures).
 
-Faces run in parallel over processes (``jobs``); face ``i``'s random stream is the ``i``-th
-child of ``SeedSequence(seed)`` and BLAS runs single-threaded in every worker (and in the
-calling process), so the results (all but the times) are identical for any ``jobs``.
+Faces run in parallel over processes (``jobs``), through the map ``Fitter.fit_many`` runs on
+(:func:`candidefit.util.workers.map_in_workers`: each worker holds its Fitters, results in input
+order); face ``i``'s random stream is the ``i``-th child of ``SeedSequence(seed)`` and BLAS runs
+single-threaded in every worker (and in the calling process), so the results (all but the
+times) are identical for any ``jobs``.
 """
 
 from __future__ import annotations
@@ -74,7 +76,7 @@ from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.util.workers import run_in_workers, usable_cpus
+from candidefit.util.workers import map_in_workers, usable_cpus
 
 __all__ = [
     "VARIANTS",
@@ -508,33 +510,32 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # Running
 # ------------------------------------------------------------------------------------------
 
-_WORKER: dict = {}
+class _EvaluationWorker:
+    """What one worker of an evaluation holds (the ``state`` of
+    :func:`candidefit.util.workers.map_in_workers`): the model, its Fitters (one precomputed setup
+    per scheme and configuration) and the synthetic face generators (one per scheme and
+    synthetic configuration, made at their first face, so the fold-free limits are computed once
+    per worker, not once per face)."""
+
+    def __init__(self, model: CandideModel):
+        self.model = model
+        self.fitters = Fitters(model)
+        self.generators: dict[tuple, SyntheticGenerator] = {}
+
+    def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
+        """The :class:`SyntheticGenerator` of ``scheme`` and ``config``."""
+        gen = self.generators.get((scheme, config))
+        if gen is None:
+            gen = self.generators[(scheme, config)] = SyntheticGenerator(self.model, scheme, config)
+        return gen
 
 
-def _init_worker(model: CandideModel) -> None:
-    """Worker set-up (after :func:`candidefit.util.workers.run_in_workers`' own): the model, its
-    Fitters (one precomputed setup per scheme and configuration) and the synthetic face
-    generators (one per scheme and synthetic configuration, :func:`_generator`)."""
-    _WORKER["model"] = model
-    _WORKER["fitters"] = Fitters(model)
-    _WORKER["generators"] = {}
-
-
-def _generator(scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
-    """This worker's :class:`SyntheticGenerator` of ``scheme`` and ``config``, made at its first
-    face (so the fold-free limits are computed once per worker, not once per face)."""
-    generators = _WORKER["generators"]
-    gen = generators.get((scheme, config))
-    if gen is None:
-        gen = generators[(scheme, config)] = SyntheticGenerator(_WORKER["model"], scheme, config)
-    return gen
-
-
-def _run_task(task):
+def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
+    """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
+    fit configurations)``: the face made (synthetic: from its seed) and every configuration fitted."""
     kind, index, payload, scheme, syn_config, configs = task
-    model = _WORKER["model"]
-    face = _generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
-    return index, evaluate_face(face, configs, model, scheme, index, fit=_WORKER["fitters"].fit_landmarks,
+    face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
+    return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
                                 with_params=kind == "muct")
 
 
@@ -613,8 +614,6 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     -------
     EvaluationResult
     """
-    from threadpoolctl import threadpool_limits
-
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -639,30 +638,11 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
         tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
-    results: dict[int, list[FitRecord]] = {}
     total = len(tasks)
-    if config.jobs == 1 or total <= 1:
-        with threadpool_limits(1):
-            _init_worker(model)
-            try:
-                for task in tasks:
-                    i, recs = _run_task(task)
-                    results[i] = recs
-                    if progress:
-                        progress(len(results), total)
-            finally:
-                _WORKER.clear()
-    else:
-        from contextlib import closing
-
-        # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
-        done = run_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()),
-                              initializer=_init_worker, initargs=(model,))
-        with closing(done):
-            for i, recs in done:
-                results[i] = recs
-                if progress:
-                    progress(len(results), total)
+    # one face per chunk: a face's task is tens of fits, and the progress goes face by face
+    done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=_EvaluationWorker(model),
+                          chunk_size=1, progress=progress)
+    results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
         from candidefit.evaluation.muct import summarise_muct
