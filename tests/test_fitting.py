@@ -387,10 +387,14 @@ def test_fit_many_chunks_keep_input_order_bit_for_bit(model):
     batch = [(faces[i % 5] + 3.0 * i, SIZE if i % 3 else None) for i in range(19)]
     assert chunk_size_for(len(batch), 2) == 2  # 10 chunks over 2 workers
     fitter = Fitter(model, scheme, method="DLT-S-lambda")
-    one = [json.dumps(_dict_without_time(fitter.fit(f, size))) for f, size in batch]
+    singles = [fitter.fit(f, size) for f, size in batch]
+    one = [json.dumps(_dict_without_time(r)) for r in singles]
     for jobs in (1, 2):
         many = fitter.fit_many(batch, jobs=jobs)
         assert [json.dumps(_dict_without_time(r)) for r in many] == one
+        for r, r1 in zip(many, singles, strict=True):
+            assert np.array_equal(r.mesh.v_hat, r1.mesh.v_hat) and np.array_equal(r.mesh.landmarks, r1.mesh.landmarks)
+            assert r.mesh.model_points.flags.owndata and r.warnings == r1.warnings
         assert [r.image_size for r in many] == [size for _, size in batch]
         assert all(r.diagnostics.time_s > 0 for r in many)
     # a bad face among many: its error (the first in input order), however the chunks fall

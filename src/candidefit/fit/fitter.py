@@ -331,13 +331,16 @@ class Fitter:
         InputError
             ``jobs`` is not a whole number >= 1, or a face's input is bad (the first).
         """
-        from candidefit.util.workers import map_in_workers
+        from candidefit.util.workers import chunk_size_for, map_in_workers
 
         if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
             raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
         items = [_batch_item(item) for item in batch]
         prep = self._prepared_for(False)
-        outcomes = map_in_workers(_fit_outcome, items, int(jobs), state=self, what="a fit_many")
+        size = chunk_size_for(len(items), int(jobs))
+        chunks = [items[i:i + size] for i in range(0, len(items), size)]
+        packed = map_in_workers(_fit_chunk, chunks, int(jobs), state=self, chunk_size=1, what="a fit_many")
+        outcomes = [outcome for chunk in packed for outcome in _unpack_chunk(chunk)]
         results = []
         for (landmarks, _), outcome in zip(items, outcomes, strict=True):
             if isinstance(outcome, InputError):
@@ -602,3 +605,39 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
         return fitter._solve(posed, t_start)
     except InputError as exc:
         return exc
+
+
+def _fit_chunk(fitter: Fitter, items: list) -> tuple:
+    """The :class:`_Outcome` of each of a chunk of fit_many items, packed for the way back:
+    the arrays of all (``p``, model points, projections) in one float array ``(n, W)`` and the
+    rest of each outcome (or its InputError) beside it; see :func:`_unpack_chunk`."""
+    outs = [_fit_outcome(fitter, item) for item in items]
+    ok = [o for o in outs if isinstance(o, _Outcome)]
+    shapes = {(o.p.shape, o.model_points.shape, o.projected.shape) for o in ok}
+    if len(shapes) != 1:  # nothing to pack (or arrays of different shapes): as they are
+        return None, outs
+    ((n_p,), x_shape, proj_shape), = shapes
+    rows = np.stack([np.concatenate([o.p, o.model_points.ravel(), o.projected.ravel()]) for o in ok])
+    none = np.empty(0)  # the arrays travel in rows
+    light = [o._replace(p=none, model_points=none, projected=none) if isinstance(o, _Outcome) else o
+             for o in outs]
+    return (rows, n_p, x_shape, proj_shape), light
+
+
+def _unpack_chunk(chunk: tuple) -> list:
+    """The outcomes (or InputErrors) of a chunk packed by :func:`_fit_chunk`, the arrays as
+    they were (each its own copy: the same values, bit for bit)."""
+    packed, light = chunk
+    if packed is None:
+        return light
+    rows, n_p, x_shape, proj_shape = packed
+    n_x = int(np.prod(x_shape))
+    out, k = [], 0
+    for o in light:
+        if isinstance(o, _Outcome):
+            row = rows[k]
+            k += 1
+            o = o._replace(p=row[:n_p].copy(), model_points=row[n_p:n_p + n_x].reshape(x_shape).copy(),
+                           projected=row[n_p + n_x:].reshape(proj_shape).copy())
+        out.append(o)
+    return out
