@@ -343,3 +343,25 @@ def test_input_error_param_maps_to_a_flag():
     assert cli_message(InputError("bad file", "x.pts", 3)) == "x.pts:3: bad file"
     again = pickle.loads(pickle.dumps(e))
     assert again.param == "lambda_t" and str(again) == str(e)
+
+
+def test_rms_radius_and_the_checks_given_it():
+    """rms_radius equals sqrt(mean ||f - f_mean||^2) (to the last digits for ordinary points,
+    and without under- or overflow for tiny and huge ones), and fit_checks gives the same
+    warnings whether it computes the radius or is given it."""
+    from candidefit.fit.checks import fit_checks, rms_radius
+
+    rng = np.random.default_rng(3)
+    f = rng.normal(300.0, 40.0, (60, 2))
+    plain = float(np.sqrt(np.mean(np.sum((f - f.mean(axis=0)) ** 2, axis=1))))
+    assert rms_radius(f) == pytest.approx(plain, rel=1e-14)
+    assert rms_radius(f * 1e-200) == pytest.approx(plain * 1e-200, rel=1e-12)
+    assert rms_radius(f * 1e200) == pytest.approx(plain * 1e200, rel=1e-12)
+    assert rms_radius(np.zeros((5, 2))) == 0.0
+    cam = cams.WeakPerspectiveCamera([0.0, 0.0, 0.0], 1.0, [0.0, 0.0])
+    X = np.column_stack([f, np.zeros(len(f))])
+    proj = f + 30.0  # a large error: rmse 42 px > 25% of 40 px
+    for size in (None, (640, 480), (100, 100)):
+        args = (cam, X, f, proj, 1800.0, np.zeros(79), size, True, 3, [])
+        assert fit_checks(*args) == fit_checks(*args, rho=rms_radius(f))
+        assert "large_reprojection_error" in [w.code for w in fit_checks(*args)[0]]
