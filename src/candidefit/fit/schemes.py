@@ -4,7 +4,8 @@ A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al.: the pairs (featur
 CANDIDE-3 vertex ``v_i``) whose 2D positions ``f_i`` the fit matches with the projected vertices.
 Built-in schemes are :func:`ibug68` (the 68-point iBUG / 300-W markup), :func:`ibug49` (its 49
 inner points, the MUCT/300-W subset used in the paper), :func:`muct68` (the first 68 points of the
-MUCT markup, the paper's data set) and :func:`all_vertices` (every used vertex is a feature point,
+MUCT markup, the paper's data set), :func:`mediapipe468` / :func:`mediapipe478` (MediaPipe Face
+Mesh, without / with the irises) and :func:`all_vertices` (every used vertex is a feature point,
 for synthetic data). :meth:`LandmarkScheme.restricted` drops the pairs of unavailable points (a
 per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file.
 
@@ -36,6 +37,8 @@ __all__ = [
     "ibug68",
     "ibug49",
     "muct68",
+    "mediapipe468",
+    "mediapipe478",
     "all_vertices",
     "get_scheme",
     "read_scheme_csv",
@@ -421,6 +424,68 @@ def muct68() -> LandmarkScheme:
     return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES)
 
 
+# The MediaPipe Face Mesh <-> CANDIDE-3 table: (Face Mesh landmark, vertex). Built by
+# docs/scripts/mediapipe_table.py from MediaPipe's canonical face model (../shared/mediapipe,
+# Apache 2.0) aligned to CANDIDE-3: pairs within one anatomical structure (each lip row, each
+# eye's lid margin, brow and iris, the jaw outline) by the least-distance one-to-one assignment,
+# nine anatomical anchors fixed (docs/landmarks.md, "The mediapipe478 table" gives each pair's
+# region and distance). Points 468-477 are the irises (Face Mesh with refine_landmarks): they
+# carry the eyeball vertices 67-74, which only FAP 23-30 (gaze, pupil) move.
+_MEDIAPIPE_PAIRS: tuple[tuple[int, int], ...] = (
+    (0, 7), (1, 5), (2, 6), (8, 3), (13, 87), (14, 40), (17, 8), (18, 9), (23, 57), (26, 110),
+    (29, 96), (33, 53), (37, 66), (39, 80), (52, 51), (55, 50), (56, 104), (60, 76), (61, 64),
+    (70, 48), (78, 89), (81, 82), (98, 59), (101, 60), (105, 49), (110, 102), (127, 62), (129, 58),
+    (133, 56), (136, 63), (145, 55), (151, 2), (152, 10), (154, 108), (157, 106), (159, 54),
+    (161, 98), (163, 100), (168, 78), (176, 65), (178, 84), (181, 86), (188, 93), (197, 94),
+    (212, 91), (223, 52), (240, 112), (253, 24), (256, 109), (259, 95), (263, 20), (267, 33),
+    (269, 79), (282, 18), (285, 17), (286, 103), (290, 75), (291, 31), (300, 15), (308, 88),
+    (311, 81), (327, 26), (330, 27), (334, 16), (339, 101), (356, 29), (358, 25), (362, 23),
+    (365, 30), (374, 22), (381, 107), (384, 105), (386, 21), (388, 97), (390, 99), (400, 32),
+    (402, 83), (405, 85), (412, 92), (417, 77), (432, 90), (443, 19), (460, 111), (468, 73),
+    (469, 74), (470, 69), (472, 70), (473, 71), (475, 67), (476, 72), (477, 68),
+)
+#: The Face Mesh points of the jaw outline (contour pairs).
+_MEDIAPIPE_CONTOUR = (127, 136, 152, 176, 356, 365, 400)
+_MEDIAPIPE_IRIS_FIRST = 468
+
+
+def _mediapipe_names(n_points: int) -> tuple[str, ...]:
+    iris = {0: "centre", 1: "ring 1", 2: "ring 2", 3: "ring 3", 4: "ring 4"}
+    names = [f"face mesh {i}" for i in range(min(n_points, _MEDIAPIPE_IRIS_FIRST))]
+    names += [f"{'right' if i < 473 else 'left'} iris {iris[(i - 468) % 5]}"
+              for i in range(_MEDIAPIPE_IRIS_FIRST, n_points)]
+    return tuple(names)
+
+
+def _mediapipe(n_points: int) -> LandmarkScheme:
+    p, v = np.array(_MEDIAPIPE_PAIRS, dtype=np.int64).T
+    keep = p < n_points
+    return LandmarkScheme(f"mediapipe{n_points}", n_points, p[keep], v[keep],
+                          np.isin(p[keep], _MEDIAPIPE_CONTOUR), _mediapipe_names(n_points))
+
+
+def mediapipe478() -> LandmarkScheme:
+    """MediaPipe Face Mesh with irises (478 points, ``refine_landmarks=True``) paired with CANDIDE-3.
+
+    Returns
+    -------
+    LandmarkScheme
+        91 pairs: 7 jaw-outline (contour) pairs and 8 iris pairs (the eyeball vertices).
+    """
+    return _mediapipe(478)
+
+
+def mediapipe468() -> LandmarkScheme:
+    """MediaPipe Face Mesh without irises (468 points): :func:`mediapipe478` less the iris pairs.
+
+    Returns
+    -------
+    LandmarkScheme
+        83 pairs, 7 of them contour pairs; the eyeball vertices are unobserved.
+    """
+    return _mediapipe(468)
+
+
 def all_vertices(model) -> LandmarkScheme:
     """Every used vertex of ``model`` is a feature point: point ``i`` <-> ``used_vertices[i]``.
 
@@ -446,7 +511,7 @@ def all_vertices(model) -> LandmarkScheme:
                           tuple(f"vertex {int(u)}" for u in used))
 
 
-SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "all")
+SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478", "all")
 
 _POINT_COLS = ("point", "ibug68_index_0based")
 _VERTEX_COLS = ("vertex", "candide3_vertex")
@@ -550,7 +615,8 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
 
 
 def get_scheme(name_or_path, model=None) -> LandmarkScheme:
-    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'muct68'``, ``'all'``) or CSV file path.
+    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'muct68'``, ``'mediapipe468'``,
+    ``'mediapipe478'``, ``'all'``) or CSV file path.
 
     Parameters
     ----------
@@ -614,6 +680,10 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
         return ibug49()
     if key in ("muct68", "muct", "muct-68", "muct_68"):
         return muct68()
+    if key in ("mediapipe478", "mediapipe"):
+        return mediapipe478()
+    if key == "mediapipe468":
+        return mediapipe468()
     if key in ("all", "all_vertices", "vertices"):
         if model is None:
             from candidefit.model.lookup import load_model
