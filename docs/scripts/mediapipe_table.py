@@ -44,6 +44,21 @@ MAX_CONTOUR_DISTANCE = 0.2
 #: (Face Mesh point, CANDIDE-3 vertex): the alignment's anchors, also fixed pairs.
 ANCHORS = ((33, 53), (133, 56), (362, 23), (263, 20), (61, 64), (291, 31), (1, 5), (2, 6), (152, 10))
 
+#: (Face Mesh iris point, eyeball vertex). CANDIDE-3's eyeball is a square of four vertices
+#: around the iris (right eye 69 outer-top, 70 outer-bottom, 73 inner-top, 74 inner-bottom; left
+#: eye 67, 68, 71, 72 likewise) that FAP 23-30 move together; Face Mesh's iris is its centre
+#: (468, 473) and four points on its rim (469/476 nose side, 470/475 top, 471/474 temple side,
+#: 472/477 bottom). No iris point is a corner, and the rim is about 1.3 times the square's
+#: half-diagonal: every table with two or more iris pairs per eye (all 46 tried, on the four
+#: photos of ../shared/images) scaled the square into the lids and folded a lid triangle on the
+#: turned faces (einstein.jpg, image_0010.png). One pair per eye folds none: the rim's nose-side
+#: point (never under a lid in a frontal view) with the square's inner-bottom vertex, the choice
+#: of the ten unfolded ones whose gaze readings on the four photos are smallest (mean |FAP 23-26|
+#: 0.004). The gaze then follows the iris, the pupil size is left to the prior.
+IRIS_PAIRS = ((469, 74), (476, 72))
+#: CANDIDE-3's eyeball vertices: paired with iris points only.
+EYEBALL = (67, 68, 69, 70, 71, 72, 73, 74)
+
 # Face Mesh structures (mediapipe.solutions.face_mesh_connections, split into rows) and the
 # CANDIDE-3 vertices of the same structure (by what the animation units move: FAP 4-13 and
 # 51-60 name the lip vertices, AUV6/AUV7 and FAP 19-22 the lid margins, FAP 23-30 the
@@ -60,8 +75,6 @@ REGIONS: dict[str, tuple[tuple[int, ...], tuple[int, ...], bool]] = {
                  (20, 97, 21, 105, 23, 107, 22, 99), False),
     "right brow": ((70, 63, 105, 66, 107, 46, 53, 52, 65, 55), (48, 49, 50, 51), False),
     "left brow": ((300, 293, 334, 296, 336, 276, 283, 282, 295, 285), (15, 16, 17, 18), False),
-    "right iris": ((468, 469, 470, 471, 472), (69, 70, 73, 74), False),
-    "left iris": ((473, 474, 475, 476, 477), (67, 68, 71, 72), False),
     "jaw outline": ((162, 127, 234, 93, 132, 58, 172, 136, 150, 149, 176, 148, 152, 377, 400, 378, 379, 365,
                      397, 288, 361, 323, 454, 356, 389),
                     (62, 61, 63, 65, 10, 32, 30, 28, 29), True),
@@ -101,10 +114,14 @@ def pair(points: np.ndarray, vertices: np.ndarray, used: np.ndarray,
     taken_v: set[int] = set()
     regions = dict(REGIONS)
     region_points = {p for pts, _, _ in regions.values() for p in pts}
-    region_vertices = {v for _, vs, _ in regions.values() for v in vs}
+    region_vertices = {v for _, vs, _ in regions.values() for v in vs} | set(EYEBALL)
     rest_v = tuple(int(v) for v in used if v not in region_vertices)
-    rest_p = tuple(p for p in range(468) if p not in region_points)
+    rest_p = tuple(p for p in range(468) if p not in region_points)  # no iris point
     regions["other"] = (rest_p, rest_v, False)
+    for p, v in IRIS_PAIRS:
+        pairs.append((p, v, False, "iris", float(np.linalg.norm(points[p] - vertices[v]) / iod)))
+        taken_p.add(p)
+        taken_v.add(v)
     for name, (pts, verts, contour) in regions.items():
         for v in verts:
             if v in fixed:

@@ -145,11 +145,19 @@ def bench(
     method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
     repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
     eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
+    video: Path | None = typer.Option(
+        None, "--video", help="Instead: frames/s per stage of 'track --no-video' on this video (--detector)."),
+    detector_name: str = typer.Option("mediapipe", "--detector", help="With --video: mediapipe or dlib."),
+    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="With --video: stop after N frames."),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
     """CPU and wall time per fit (median, p90) of every method on a fixed, seeded set of synthetic faces
     (one thread), fit_many faces/s with 1 and 2 workers, and eos on the same faces when installed."""
+    if video is not None:  # the video benchmark (cli/photo.py)
+        from candidefit.cli.photo import bench_video
+
+        return bench_video(video, detector_name, max_frames, model, json_out)
     from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
     from candidefit.fit.options import get_method
     from candidefit.model.lookup import load_model

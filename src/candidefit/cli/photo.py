@@ -63,6 +63,11 @@ UpsampleOpt = typer.Option(
     help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).",
 )
 CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
+DetectorOpt = typer.Option(
+    "dlib", "--detector",
+    help="Face and landmark detector: dlib (68 iBUG points) or mediapipe (478 Face Mesh points, all 65 action "
+         "units; pip install 'candidefit[mediapipe]').",
+)
 MinScoreOpt = typer.Option(
     None, "--min-score",
     help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); "
@@ -263,6 +268,7 @@ def fit(
     contour: str = ContourOpt,
     upsample: int | None = UpsampleOpt,
     cnn: bool = CnnOpt,
+    detector_name: str = DetectorOpt,
     min_score: float | None = MinScoreOpt,
     max_pixels: int | None = MaxPixelsOpt,
     model: Path | None = ModelOpt,
@@ -277,7 +283,9 @@ def fit(
     from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import (
         check_output_dir,
+        detector_scheme,
         fit_image,
+        make_detector,
         output_names,
         write_outputs,
     )
@@ -303,6 +311,7 @@ def fit(
 
     max_px = _max_pixels(max_pixels)
     detector = None
+    used = {"detector": detector_name, "scheme": detector_scheme(detector_name)} if landmarks is None else {}
     inputs: list = images if images else [None]
     names = output_names([Path(p).stem if p is not None else "landmarks" for p in inputs])
     results: list[dict] = []
@@ -314,9 +323,7 @@ def fit(
             if note is not None and out_dir is not None:
                 _warning(f"{source}: {note}")
             if landmarks is None and detector is None:
-                from candidefit.photo.detect import DlibDetector
-
-                detector = DlibDetector(upsample=upsample, cnn=cnn)
+                detector = make_detector(detector_name, upsample=upsample, cnn=cnn)
             res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
                             model=m, options=options, image_size=image_size, min_score=min_score,
                             max_pixels=max_px)
@@ -325,6 +332,7 @@ def fit(
                 raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
             _check_faces(source, res.faces)
             entry = write_outputs(res, out_dir, name=name, model=m) if out_dir is not None else res.to_dict()
+            entry.update(used)
             n_ok += 1
             if not json_out:
                 _echo(f"{source}: {len(res.faces)} of "
@@ -387,7 +395,13 @@ class _FrameBar:
 
 @_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
 def track(
-    videos: list[Path] = typer.Argument(..., help="Video files (mp4, avi, mov, mkv...)."),
+    videos: list[Path] | None = typer.Argument(None, help="Video files (mp4, avi, mov, mkv...).",
+                                               show_default=False),
+    source: str | None = typer.Option(
+        None, "--source",
+        help="Live input instead of files: a camera number (0), a stream URL or a video path that OpenCV opens; "
+             "prints the pose and the strongest action units of every frame.",
+    ),
     output: Path = typer.Option(
         Path("."), "-o", "--output",
         help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4.",
@@ -427,37 +441,54 @@ def track(
     contour: str = ContourOpt,
     upsample: int | None = UpsampleOpt,
     cnn: bool = CnnOpt,
+    detector_name: str = DetectorOpt,
     min_score: float | None = MinScoreOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""
     from candidefit.model.lookup import load_model
-    from candidefit.photo.detect import DlibDetector
-    from candidefit.photo.pipeline import check_output_dir, output_names, track_video
+    from candidefit.photo.live import open_source, pose_line, source_name
+    from candidefit.photo.pipeline import check_output_dir, detector_scheme, make_detector, output_names, track_video
     from candidefit.util.signals import Interrupted
 
+    if source is not None and videos:
+        raise InputError("give video files or --source, not both")
+    if source is None and not videos:
+        raise InputError("give one or more video files, or --source CAMERA|URL|FILE")
+    videos = [Path(source_name(source))] if source is not None else list(videos or [])
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     check_output_dir(output)
-    detector = DlibDetector(upsample=upsample, cnn=cnn)
+    used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
+    detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn)  # bad settings: exit 2
     summaries, n_ok, n_failed = [], 0, 0
     names = output_names([Path(v).stem for v in videos])
-    for video, (name, note) in zip(videos, names, strict=True):  # one iteration per video
-        entry: dict = {"video": str(video)}
+    for k, (video, (name, note)) in enumerate(zip(videos, names, strict=True)):  # one iteration per video
+        entry: dict = {"video": str(video), **used}
         try:
             if note is not None:
                 _warning(f"{video}: {note}")
                 entry["notes"] = [note]
             counts: Counter = Counter()
+            if k:  # a fresh tracker for every video
+                detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn)
+            on_frame = _warning_counter(counts)
+            if source is not None and not json_out:  # live: one line per frame instead of the bar
+                count = on_frame
+
+                def on_frame(index, face, count=count):
+                    count(index, face)
+                    _echo(pose_line(index, face, m.animation_unit_names))
             with _FrameBar() as bar:
                 res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
                                   share_shape=share_shape, warm_start=warm_start, smooth=smooth,
-                                  write_video=video_out, progress=bar if progress and not json_out else None,
+                                  write_video=video_out,
+                                  progress=bar if progress and not json_out and source is None else None,
                                   max_frames=max_frames, min_score=min_score, name=name, detect_every=detect_every,
-                                  on_frame=_warning_counter(counts))
+                                  on_frame=on_frame, frames=None if source is None else open_source(source))
             entry.update(res.summary())
             if counts:
                 _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
@@ -522,13 +553,13 @@ def demo(
     method: str = MethodOpt,
     camera: str | None = CameraOpt,
     max_pixels: int | None = MaxPixelsOpt,
+    detector_name: str = DetectorOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
     """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
     from candidefit.model.lookup import load_model
-    from candidefit.photo.detect import DlibDetector
-    from candidefit.photo.pipeline import check_output_dir, fit_image, write_outputs
+    from candidefit.photo.pipeline import check_output_dir, detector_scheme, fit_image, make_detector, write_outputs
 
     folder = images_dir if images_dir is not None else find_demo_images()
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
@@ -538,7 +569,8 @@ def demo(
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
     check_output_dir(output)
-    detector = DlibDetector()
+    detector = make_detector(detector_name)
+    used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
     rows, entries, n_ok, n_failed = [], [], 0, 0
     for name in names:  # four photos
         path = folder / name
@@ -549,6 +581,7 @@ def demo(
                 raise InputError("no face found", path)
             _check_faces(path, res.faces)
             entry = write_outputs(res, output, model=m)
+            entry.update(used)
             r = res.faces[0].result
             rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,
                          time.perf_counter() - t))
@@ -559,12 +592,12 @@ def demo(
             _error(_input_error(path, exc))
             entries.append({"image": str(path), "faces": [], "error": str(exc)})
     if json_out:
-        _print_json({"output": str(output), "images": entries})
+        _print_json({"output": str(output), **used, "images": entries})
     else:
         from rich.console import Console
         from rich.table import Table
 
-        table = Table(title=_printable(f"candidefit demo ({options.method}) -> {output}"))
+        table = Table(title=_printable(f"candidefit demo ({options.method}, {detector_name}) -> {output}"))
         for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
             table.add_column(col, justify="left" if col == "image" else "right")
         for name, n, p, rmse, ef, dt in rows:
@@ -575,3 +608,31 @@ def demo(
     code = _exit_status(n_ok, n_failed)
     if code:
         raise typer.Exit(code)
+
+
+def bench_video(video: Path, detector_name: str, max_frames: int | None, model: Path | None, json_out: bool) -> None:
+    """``candidefit bench --video FILE``: frames per second of ``track`` per stage
+    (:func:`candidefit.evaluation.bench.run_video_benchmark`), as a table or one JSON object."""
+    from candidefit.evaluation.bench import run_video_benchmark
+    from candidefit.model.lookup import load_model
+
+    out = run_video_benchmark(load_model(model), video, detector_name, max_frames)
+    if json_out:
+        _print_json(out)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    n = out["frames"]
+    size = "x".join(str(v) for v in out["frame_size"] or ())
+    t = Table(title=_printable(f"track --detector {out['detector']} --no-video: {video} ({n} frames {size}, "
+                               f"face in {out['frames_with_face']})"))
+    for col in ("stage", "ms/frame", "frames/s"):
+        t.add_column(col, justify="left" if col == "stage" else "right")
+    for stage, sec in out["seconds"].items():
+        fps = out["frames_per_second"][stage]
+        t.add_row(stage, f"{1000 * sec / max(n, 1):.2f}", "-" if fps is None else f"{fps:.1f}")
+    Console().print(t)
+    cpu = out["cpu_frames_per_second"]
+    _echo(f"end to end: {out['frames_per_second']['total']:.1f} frames/s wall, "
+          + ("-" if cpu is None else f"{cpu:.1f}") + " frames/s CPU time of this process")

@@ -25,7 +25,8 @@ from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
 
-__all__ = ["benchmark_faces", "median_p90", "run_benchmark", "run_eos_benchmark", "run_eos_on_faces"]
+__all__ = ["benchmark_faces", "median_p90", "run_benchmark", "run_eos_benchmark", "run_eos_on_faces",
+           "run_video_benchmark"]
 
 PROPOSED = "DLT-S-lambda"
 REFERENCE = "A6-WP"
@@ -300,3 +301,73 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
             t_ours.append(_timed_ms(lambda f=f: fitter.fit(f), repeat)[0])
     return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}
+
+
+# --------------------------------------------------------------------------- video (bench --video)
+
+
+def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe", max_frames: int | None = None,
+                        method: str = PROPOSED) -> dict:
+    """Frames per second of ``track`` on a video, per stage: decode, landmarks (detector), fit, rest.
+
+    Runs :func:`candidefit.photo.pipeline.track_video` exactly as ``candidefit track --detector
+    DETECTOR --no-video`` does (the detector in tracking mode, every frame fitted, the CSV
+    table written) into a temporary folder, and reads its per-stage wall times. ``decode`` is
+    the time spent reading frames; ``rest`` is the loop's remainder (warm-start checks, table
+    rows, writing the table); ``decode`` is timed by a separate decode-only pass over the same
+    frames and subtracted from the loop's time. CPU time of the whole run is reported beside the wall time
+    (other processes on the machine inflate the wall time, not the CPU time).
+
+    Parameters
+    ----------
+    model : CandideModel
+    video : str or Path
+        A video file OpenCV reads.
+    detector : str
+        ``'mediapipe'`` or ``'dlib'`` (:func:`candidefit.photo.pipeline.make_detector`).
+    max_frames : int, optional
+        Stop after this many frames.
+    method : str
+        Fitting procedure.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``frames_with_face``, ``frame_size``, ``detector``, ``scheme``, ``method``,
+        ``seconds`` and ``frames_per_second`` per stage (``decode``, ``detection``, ``landmarks``,
+        ``fit``, ``rest``, ``total``), ``cpu_seconds``, ``cpu_frames_per_second``.
+    """
+    import tempfile
+
+    from candidefit.photo.imaging import iter_video_frames
+    from candidefit.photo.pipeline import detector_scheme, make_detector, track_video
+
+    frames = iter_video_frames(video)  # a missing or corrupt video: InputError before anything runs
+    t0, n_decoded, first = time.perf_counter(), 0, None
+    try:
+        for index, _, frame in frames:  # a decode-only pass: the decoder's share of the loop
+            if max_frames is not None and index >= max_frames:
+                break
+            first = frame if first is None else first
+            n_decoded += 1
+    finally:
+        frames.close()
+    decode = time.perf_counter() - t0
+    det = make_detector(detector, tracking=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        c0, w0 = time.process_time(), time.perf_counter()
+        res = track_video(video, det, tmp, model=model, method=method, write_video=False, max_frames=max_frames)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    n = res.n_frames
+    stages = {k: float(res.timing.get(k, 0.0)) for k in ("detection", "landmarks", "fit")}
+    stages = {"decode": decode * n / max(n_decoded, 1), **stages}
+    stages["rest"] = max(0.0, wall - sum(stages.values()))
+    stages["total"] = wall
+    return {
+        "video": str(video), "frames": n, "frames_with_face": res.n_found,
+        "frame_size": None if first is None else [int(first.shape[1]), int(first.shape[0])],
+        "detector": detector, "scheme": detector_scheme(detector), "method": method,
+        "seconds": stages,
+        "frames_per_second": {k: (n / v if v > 0 else None) for k, v in stages.items()},
+        "cpu_seconds": cpu, "cpu_frames_per_second": n / cpu if cpu > 0 else None,
+    }

@@ -39,6 +39,7 @@ __all__ = [
     "muct68",
     "mediapipe468",
     "mediapipe478",
+    "shared_vertex_points",
     "all_vertices",
     "get_scheme",
     "read_scheme_csv",
@@ -429,8 +430,10 @@ def muct68() -> LandmarkScheme:
 # Apache 2.0) aligned to CANDIDE-3: pairs within one anatomical structure (each lip row, each
 # eye's lid margin, brow and iris, the jaw outline) by the least-distance one-to-one assignment,
 # nine anatomical anchors fixed (docs/landmarks.md, "The mediapipe478 table" gives each pair's
-# region and distance). Points 468-477 are the irises (Face Mesh with refine_landmarks): they
-# carry the eyeball vertices 67-74, which only FAP 23-30 (gaze, pupil) move.
+# region and distance). Points 468-477 are the irises (Face Mesh with refine_landmarks): the
+# nose-side rim points 469 and 476 carry the eyeball vertices 74 and 72 (one pair per eye: two
+# or more scaled the eyeball into the lids and folded lid triangles on turned faces), the only
+# observations of the vertices that FAP 23-30 (gaze, pupil) move.
 _MEDIAPIPE_PAIRS: tuple[tuple[int, int], ...] = (
     (0, 7), (1, 5), (2, 6), (8, 3), (13, 87), (14, 40), (17, 8), (18, 9), (23, 57), (26, 110),
     (29, 96), (33, 53), (37, 66), (39, 80), (52, 51), (55, 50), (56, 104), (60, 76), (61, 64),
@@ -441,8 +444,8 @@ _MEDIAPIPE_PAIRS: tuple[tuple[int, int], ...] = (
     (269, 79), (282, 18), (285, 17), (286, 103), (290, 75), (291, 31), (300, 15), (308, 88),
     (311, 81), (327, 26), (330, 27), (334, 16), (339, 101), (356, 29), (358, 25), (362, 23),
     (365, 30), (374, 22), (381, 107), (384, 105), (386, 21), (388, 97), (390, 99), (400, 32),
-    (402, 83), (405, 85), (412, 92), (417, 77), (432, 90), (443, 19), (460, 111), (468, 73),
-    (469, 74), (470, 69), (472, 70), (473, 71), (475, 67), (476, 72), (477, 68),
+    (402, 83), (405, 85), (412, 92), (417, 77), (432, 90), (443, 19), (460, 111), (469, 74),
+    (476, 72),
 )
 #: The Face Mesh points of the jaw outline (contour pairs).
 _MEDIAPIPE_CONTOUR = (127, 136, 152, 176, 356, 365, 400)
@@ -470,7 +473,7 @@ def mediapipe478() -> LandmarkScheme:
     Returns
     -------
     LandmarkScheme
-        91 pairs: 7 jaw-outline (contour) pairs and 8 iris pairs (the eyeball vertices).
+        85 pairs: 7 jaw-outline (contour) pairs and 2 iris pairs (an eyeball vertex each).
     """
     return _mediapipe(478)
 
@@ -484,6 +487,31 @@ def mediapipe468() -> LandmarkScheme:
         83 pairs, 7 of them contour pairs; the eyeball vertices are unobserved.
     """
     return _mediapipe(468)
+
+
+def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarray, np.ndarray]:
+    """The feature points of two schemes that are paired with the same CANDIDE-3 vertex.
+
+    E.g. the iBUG-equivalent points of Face Mesh: ``shared_vertex_points(ibug68(), mediapipe478())``
+    gives the iBUG points and the Face Mesh points that mark the same vertex (for the landmark
+    error of a Face Mesh detection against an iBUG annotation).
+
+    Parameters
+    ----------
+    a, b : LandmarkScheme
+
+    Returns
+    -------
+    points_a, points_b : ndarray of int, shape (K,)
+        Point ``points_a[k]`` of ``a`` and point ``points_b[k]`` of ``b`` share a vertex; in the
+        order of ``a``'s pairs.
+    """
+    of_b = {int(v): int(p) for p, v in zip(b.point_indices, b.vertex_indices, strict=True)}
+    hits = [(int(p), of_b[int(v)]) for p, v in zip(a.point_indices, a.vertex_indices, strict=True)
+            if int(v) in of_b]
+    pa, pb = (np.array(x, dtype=np.int64) for x in zip(*hits, strict=True)) if hits else (
+        np.zeros(0, np.int64), np.zeros(0, np.int64))
+    return pa, pb
 
 
 def all_vertices(model) -> LandmarkScheme:

@@ -1189,6 +1189,7 @@ def track_video(
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
     min_score: float | None = None,
     detect_every: int = DETECT_EVERY_DEFAULT,
+    frames=None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -1242,6 +1243,9 @@ def track_video(
         Frames from one face detection to the next while the face is tracked
         (:data:`DETECT_EVERY_DEFAULT`; 1: every frame is detected). A detector without
         ``landmarks_in`` (:class:`candidefit.photo.detect.BoxLandmarker`) detects every frame.
+    frames : iterable of (int, float, ndarray), optional
+        Frames already opened (a camera or stream: :func:`candidefit.photo.live.open_source`),
+        with ``fps``, ``frame_count`` and ``close()``; ``video`` then only names the run.
 
     Returns
     -------
@@ -1279,7 +1283,7 @@ def track_video(
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
-        frames = iter_video_frames(video)  # raises on a missing/corrupt video
+        frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
         fps, total = frames.fps, frames.frame_count
         out_dir = check_output_dir(out_dir)
         stem = name if name is not None else output_name(video.stem)[0]
@@ -1460,3 +1464,80 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
         v = v + (model.A @ (np.asarray(animation) - r.animation)).reshape(-1, 3)
     pts = r.camera.project(v)
     return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)
+
+
+# --------------------------------------------------------------------------- detectors (--detector)
+
+__all__ += ["DETECTOR_NAMES", "detector_scheme", "make_detector"]
+
+
+def _dlib_detector(tracking: bool, upsample: int | None, cnn: bool):
+    from candidefit.photo.detect import DlibDetector
+
+    return DlibDetector(upsample=upsample, cnn=cnn)
+
+
+def _mediapipe_detector(tracking: bool, upsample: int | None, cnn: bool):
+    if upsample is not None or cnn:
+        raise InputError("upsample and cnn are settings of the dlib detector, not of mediapipe", param="upsample")
+    from candidefit.photo.mediapipe import MediaPipeDetector
+
+    return MediaPipeDetector(tracking=tracking)
+
+
+#: The face detectors by name: (factory, landmark scheme of its detections).
+_DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool], Any], str]] = {
+    "dlib": (_dlib_detector, "ibug68"),
+    "mediapipe": (_mediapipe_detector, "mediapipe478"),
+}
+
+#: Names :func:`make_detector` accepts.
+DETECTOR_NAMES = tuple(_DETECTORS)
+
+
+def _detector_entry(name: str) -> tuple[Callable[[bool, int | None, bool], Any], str]:
+    key = str(name).strip().lower()
+    if key not in _DETECTORS:
+        raise InputError(f"detector must be one of {', '.join(DETECTOR_NAMES)}, got {name!r}", param="detector")
+    return _DETECTORS[key]
+
+
+def detector_scheme(name: str) -> str:
+    """The landmark scheme of the detections of detector ``name`` (``'ibug68'``, ``'mediapipe478'``).
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`DETECTOR_NAMES`.
+
+    Returns
+    -------
+    str
+    """
+    return _detector_entry(name)[1]
+
+
+def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int | None = None, cnn: bool = False):
+    """A face and landmark detector by name.
+
+    Parameters
+    ----------
+    name : str
+        ``'dlib'`` (:class:`~candidefit.photo.detect.DlibDetector`, 68 iBUG points) or
+        ``'mediapipe'`` (:class:`~candidefit.photo.mediapipe.MediaPipeDetector`, 478 Face Mesh points).
+    tracking : bool
+        For a video: the MediaPipe detector follows the face from frame to frame (dlib: no effect).
+    upsample, cnn
+        dlib's settings (:class:`~candidefit.photo.detect.DlibDetector`); refused for mediapipe.
+
+    Returns
+    -------
+    LandmarkDetector
+
+    Raises
+    ------
+    InputError
+        Unknown name, dlib settings for mediapipe, or the detector's packages not installed
+        (the message names the extra to install).
+    """
+    return _detector_entry(name)[0](tracking, upsample, cnn)
