@@ -220,3 +220,24 @@ def test_bench_video_reports_every_stage(clip, model):
     assert set(out["seconds"]) == {"decode", "detection", "landmarks", "fit", "rest", "total"}
     assert out["seconds"]["landmarks"] > 0 and out["seconds"]["fit"] > 0
     assert out["frames_per_second"]["total"] == pytest.approx(6 / out["seconds"]["total"])
+
+
+def test_compare_detectors_on_an_annotated_photo(shared_dir, mp_detector, model, tmp_path):
+    from candidefit.evaluation.detectors import compare_detectors
+
+    for name in ("image_0010.png", "image_0010.pts"):
+        (tmp_path / name).symlink_to(shared_dir / "images" / name)
+    out = compare_detectors(tmp_path, model, ("mediapipe",))
+    (row,) = out["rows"]
+    assert (row["image"], row["detector"], row["scheme"], row["faces"], row["e_flip"]) == \
+        ("image_0010.png", "mediapipe", "mediapipe478", 1, 0)
+    assert row["landmark_error"]["points"] == 48 and row["landmark_error"]["median"] < 0.06
+    assert row["landmarks_s"] > 0 and row["fit_s"] > 0
+
+
+def test_evaluate_detector_needs_real_data(capsys):
+    from candidefit.cli.app import main
+
+    assert main(["evaluate", "--data", "synthetic", "--trials", "2", "--detector", "mediapipe", "--no-sweeps"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--detector mediapipe needs --data real" in err

@@ -124,6 +124,11 @@ def evaluate(
     variants: str | None = typer.Option(None, "--variants", help="Comma-separated variants (default all nine)."),
     no_sweeps: bool = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps."),
     no_detect: bool = typer.Option(False, "--no-detect", help="Real data: annotated faces only (no dlib group)."),
+    detector: str = typer.Option(
+        "dlib", "--detector",
+        help="Real data: dlib (the variants on annotated and dlib-detected faces) or mediapipe (instead: every "
+             "photo through both detectors: landmark error at the iBUG-equivalent points, fit error, e_flip, time).",
+    ),
     jaw: str = typer.Option("silhouette", "--jaw", help="Synthetic jaw-line points: silhouette (on the projected "
                             "outline, fitted with the dynamic contour) or vertices (fixed vertices, fixed contour)."),
     prior_study: bool = typer.Option(False, "--prior-study", help="Instead: the prior study (every prior over a "
@@ -159,6 +164,11 @@ def evaluate(
         _prior_study(m, output, json_out, _capped_jobs(jobs), seed, err)
         return
     assert config is not None  # built above unless prior_study
+    if detector != "dlib" and config.data == "real":
+        _compare_detectors(config.images, m, detector, json_out)
+        return
+    if detector != "dlib":
+        raise InputError(f"--detector {detector} needs --data real")
     config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
     with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True,
@@ -231,3 +241,37 @@ def _print_muct(con, s: dict) -> None:
     if s["failed"]:
         con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
     con.print(f"{s['fits']} fits of {s['faces']} faces in {s['wall_time_s']:.1f} s with {s['jobs']} job(s)")
+
+
+def _compare_detectors(images: Path | None, model, detector: str, json_out: bool) -> None:
+    """``evaluate --data real --detector mediapipe``: the photos through dlib and ``detector``
+    (:func:`candidefit.evaluation.detectors.compare_detectors`), as a table or one JSON object."""
+    from rich.console import Console
+
+    from candidefit.evaluation.detectors import compare_detectors
+    from candidefit.photo.pipeline import detector_scheme
+    from candidefit.util.paths import shared_dir
+
+    detector_scheme(detector)  # an unknown name: one line
+    folder = images if images is not None else shared_dir() / "images"
+    out = compare_detectors(folder, model, tuple(dict.fromkeys(("dlib", detector))), warn=warning_line)
+    if json_out:
+        from candidefit.cli.common import print_json
+        from candidefit.util.jsonable import to_jsonable
+
+        print_json(to_jsonable(out))
+        return
+
+    def num(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    def error(e):
+        return "-" if e is None else f"{e['median']:.3f} ({e['points']})"
+
+    rows = [[r["image"], r["detector"], str(r["faces"]), num(r["detection_s"], ".3f"), num(r["landmarks_s"], ".3f"),
+             num(r["fit_s"], ".3f"), error(r["landmark_error"]), num(r["rmse_px"], ".2f"), num(r["e_flip"], "d")]
+            for r in out["rows"]]
+    headers = ["image", "detector", "faces", "detection s", "landmarks s", "fit s", "landmark error / IOD (points)",
+               "rmse px", "e_flip"]
+    Console(width=170).print(_table(f"{folder}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)",
+                                    headers, rows))
