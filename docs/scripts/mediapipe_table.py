@@ -49,9 +49,9 @@ ANCHORS = ((33, 53), (133, 56), (362, 23), (263, 20), (61, 64), (291, 31), (1, 5
 #: eye 67, 68, 71, 72 likewise) that FAP 23-30 move together; Face Mesh's iris is its centre
 #: (468, 473) and four points on its rim (469/476 nose side, 470/475 top, 471/474 temple side,
 #: 472/477 bottom). No iris point is a corner, and the rim is about 1.3 times the square's
-#: half-diagonal: every table with two or more iris pairs per eye (all 46 tried, on the four
-#: photos of ../shared/images) scaled the square into the lids and folded a lid triangle on the
-#: turned faces (einstein.jpg, image_0010.png). One pair per eye folds none: the rim's nose-side
+#: half-diagonal: every table with two or more iris pairs per eye that was tried on the four
+#: photos of ../shared/images (40 of them, docs/landmarks.md) scaled the square into the lids
+#: and folded a lid triangle on the turned faces (einstein.jpg, image_0010.png). One pair per eye folds none: the rim's nose-side
 #: point (never under a lid in a frontal view) with the square's inner-bottom vertex, the choice
 #: of the ten unfolded ones whose gaze readings on the four photos are smallest (mean |FAP 23-26|
 #: 0.004). The gaze then follows the iris, the pupil size is left to the prior.
