@@ -206,10 +206,10 @@ def test_cli_source_that_cannot_be_opened(tmp_path):
 def test_cli_fit_json_names_detector_and_scheme(shared_dir, mp_detector, tmp_path):
     from tests.test_cli_photo import Run
 
-    r = Run(["fit", shared_dir / "images" / "obama.jpg", "--detector", "mediapipe", "--json"])
+    r = Run(["fit", shared_dir / "images" / "obama.jpg", "--detector", "mediapipe", "--json", "-o", tmp_path])
     d = json.loads(r.stdout)
     assert r.code == 0 and d["detector"] == "mediapipe" and d["scheme"] == "mediapipe478"
-    assert len(d["faces"][0]["all_landmarks"]) == 478
+    assert len(d["faces"][0]["all_landmarks"]) == 478 and (tmp_path / "obama.json").is_file()
 
 
 def test_bench_video_reports_every_stage(clip, model):
@@ -241,3 +241,31 @@ def test_evaluate_detector_needs_real_data(capsys):
     assert main(["evaluate", "--data", "synthetic", "--trials", "2", "--detector", "mediapipe", "--no-sweeps"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--detector mediapipe needs --data real" in err
+
+
+def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
+    """A camera unplugged mid-run: the frames end with one warning, the track of those before is written."""
+    from candidefit.photo.imaging import iter_video_frames
+    from candidefit.photo.live import SourceFrames
+    from candidefit.photo.mediapipe import MediaPipeDetector
+    from candidefit.photo.pipeline import track_video
+
+    class Camera:  # delivers 4 frames of the clip, then fails like an unplugged device
+        def __init__(self):
+            self.frames = [f for _, _, f in iter_video_frames(clip)][:5]
+            self.released = False
+
+        def read(self):
+            return (True, self.frames.pop(0)) if self.frames else (False, None)
+
+        def release(self):
+            self.released = True
+
+    cam = Camera()
+    first = cam.read()[1]
+    source = SourceFrames(cam, "0", first, 30.0, None)
+    with MediaPipeDetector(tracking=True) as det:
+        res = track_video("camera0", det, tmp_path, model=model, write_video=False, frames=source)
+    assert res.complete and res.n_frames == 5 and res.n_found == 5 and cam.released
+    assert any("stopped delivering frames after 5" in w for w in res.warnings)
+    assert (tmp_path / "camera0_track.csv").read_text().count("\n") == 6  # header + 5 rows
