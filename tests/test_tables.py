@@ -79,9 +79,9 @@ def test_action_unit_map_of_candide3(model):
     assert m[4] == (3,) and m[10] == (0,)
     assert m[42] == m[45] == (6,)            # AUV6 Eyes closed
     cols = openface_columns(model)
-    assert cols[:10] == ["frame", "timestamp", "confidence", "success",
+    assert cols[:11] == ["frame", "face_id", "timestamp", "confidence", "success",
                          "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz"]
-    assert cols[10:] == [f"AU{a:02d}_r" for a in m]
+    assert cols[11:] == [f"AU{a:02d}_r" for a in m]
     assert "AU04_r" in cols and "AU26_r" in cols
 
 
@@ -97,7 +97,8 @@ def test_openface_row_values(model):
     a = np.linspace(-0.5, 0.7, 65)
     out = openface_row(model, _row(model, a))
     assert list(out) == openface_columns(model)
-    assert out["frame"] == 7 and out["timestamp"] == 0.28 and out["success"] == 1 and out["confidence"] == 0.9
+    assert out["frame"] == 8 and out["face_id"] == 0 and out["timestamp"] == 0.28
+    assert out["success"] == 1 and out["confidence"] == 0.9
     assert (out["pose_Tx"], out["pose_Ty"], out["pose_Tz"]) == (1.0, 2.0, 30.0)
     assert out["AU26_r"] == out["AU27_r"] == a[1] and out["AU04_r"] == a[3] and out["AU45_r"] == a[6]
     # the pose rebuilds the camera rotation: R_x R_y R_z (radians) = R_cam @ R_FRONTAL

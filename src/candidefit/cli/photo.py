@@ -173,6 +173,10 @@ def _interruptible(tail: str = "the input in progress was not written"):
     return wrap
 
 
+GltfOpt = typer.Option(
+    False, "--gltf",
+    help="Also write NAME_face{k}.morph.glb per face: the units as morph targets, the head pose as node transform.",
+)
 MaxPixelsOpt = typer.Option(
     None, "--max-pixels",
     help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).",
@@ -273,6 +277,7 @@ def fit(
     max_pixels: int | None = MaxPixelsOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
+    gltf: bool = GltfOpt,
 ):
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
 
@@ -306,6 +311,8 @@ def fit(
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
+    if gltf and out_dir is None:
+        raise InputError("--gltf writes NAME_face{k}.morph.glb: give the folder with -o DIR")
     if out_dir is not None:
         check_output_dir(out_dir)  # an unwritable folder: one line, nothing done (exit 2)
 
@@ -331,7 +338,8 @@ def fit(
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
             _check_faces(source, res.faces)
-            entry = write_outputs(res, out_dir, name=name, model=m) if out_dir is not None else res.to_dict()
+            entry = (write_outputs(res, out_dir, name=name, model=m, gltf=gltf) if out_dir is not None
+                     else res.to_dict())
             entry.update(used)
             n_ok += 1
             if not json_out:
@@ -341,7 +349,8 @@ def fit(
                     _echo(_face_line(k, face))
                 if out_dir is not None:
                     o = entry["outputs"]
-                    _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], o["overlay"], o["json"]] if p))
+                    _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o["overlay"],
+                                                                  o["json"]] if p))
         except Exception as exc:  # noqa: BLE001 - reported against this input; the batch goes on
             n_failed += 1
             _error(_input_error(source, exc))
@@ -445,6 +454,18 @@ def track(
     min_score: float | None = MinScoreOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
+    columns: str = typer.Option(
+        "long", "--columns",
+        help="Column names of the table: long (yaw_deg, 'animation:AUV11 Jaw drop (AU26/27)') or short "
+             "(pose_Ry, AUV11; docs/formats.md).",
+    ),
+    openface: bool = typer.Option(
+        False, "--openface",
+        help="Also write NAME_track.openface.csv (OpenFace-style columns, AUxx_r; an approximation).",
+    ),
+    gltf: bool = typer.Option(
+        False, "--gltf", help="Also write NAME_track.glb: the units as morph targets, one keyframe per frame."
+    ),
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""
     from candidefit.model.lookup import load_model
@@ -459,6 +480,8 @@ def track(
     videos = [Path(source_name(source))] if source is not None else list(videos or [])
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
+    if columns not in ("long", "short"):
+        raise InputError(f"--columns must be long or short, got {columns!r}")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
     check_output_dir(output)
@@ -488,7 +511,8 @@ def track(
                                   write_video=video_out,
                                   progress=bar if progress and not json_out and source is None else None,
                                   max_frames=max_frames, min_score=min_score, name=name, detect_every=detect_every,
-                                  on_frame=on_frame, frames=None if source is None else open_source(source))
+                                  on_frame=on_frame, frames=None if source is None else open_source(source),
+                                  columns=columns, openface=openface, gltf=gltf)
             entry.update(res.summary())
             if counts:
                 _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
@@ -507,6 +531,7 @@ def track(
             if not json_out:
                 _echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
                       + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else []),
+                                   *(res.files[k] for k in ("openface", "gltf") if res.files.get(k)),
                                    res.files["json"]]))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             n_failed += 1

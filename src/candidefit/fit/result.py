@@ -532,6 +532,55 @@ class FitResult:
         """
         return mesh_io.export_mesh(self.mesh_vertices(), self.mesh.triangles, path, file_type, vertex_colors)
 
+    # --- glTF with the units as morph targets (candidefit.io.gltf) -----------------------------
+    def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
+        """The result as glTF 2.0 binary: base ``v̄ + S·s``, the animation units as morph targets
+        with the weights ``a`` (Eq. 1), the head pose as the node transform
+        (:func:`candidefit.io.gltf.glb_bytes`; no head pose: the identity, model coordinates).
+
+        Parameters
+        ----------
+        model : CandideModel, optional
+            The model the result was fitted with (default
+            :func:`candidefit.model.lookup.load_model`).
+
+        Returns
+        -------
+        bytes
+
+        Raises
+        ------
+        InputError
+            ``model`` is not the result's (other unit names, or ``v̂`` is not its Eq. 1), a
+            non-finite result, pygltflib not installed.
+        """
+        from candidefit.io import gltf
+
+        if model is None:
+            from candidefit.model.lookup import load_model
+
+            model = load_model()
+        p = self.parameters
+        if (p.shape_names != model.shape_unit_names or p.animation_names != model.animation_unit_names
+                or self.mesh.v_hat.shape != model.vertices.shape
+                or not np.allclose(self.mesh.v_hat, model.deform(self.shape, self.animation), rtol=0.0, atol=1e-6)):
+            raise InputError("the result is not of this model (its units or mesh differ)", model.path, param="model")
+        cam = self.pose_camera
+        pose = None if cam is None else gltf.HeadPose(cam.R, cam.t)
+        return gltf.glb_bytes(model, self.shape, self.animation, pose,
+                              extras={"method": self.method, "e_flip": int(self.e_flip),
+                                      "reprojection_rmse_px": float(self.reprojection_rmse_px)})
+
+    def to_gltf(self, path, model: CandideModel | None = None):
+        """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path`` as a Path."""
+        from candidefit.util.atomic import atomic_write_bytes
+
+        data = self.gltf_bytes(model)
+        try:
+            return atomic_write_bytes(path, data)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+
     # --- JSON ---------------------------------------------------------------------------------
     def to_dict(self) -> dict:
         """The JSON form (plain types only; non-finite values are None)."""

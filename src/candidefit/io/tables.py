@@ -32,6 +32,9 @@ __all__ = [
     "short_column_names",
     "short_columns",
     "shorten_row",
+    "short_table",
+    "TABLE_NAMINGS",
+    "openface_rows",
     "action_units_of",
     "action_unit_map",
     "openface_columns",
@@ -50,8 +53,11 @@ BASE_COLUMNS = ("frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "
 SHORT_BASE_COLUMNS = {"pitch_deg": "pose_Rx", "yaw_deg": "pose_Ry", "roll_deg": "pose_Rz",
                       "tx": "pose_Tx", "ty": "pose_Ty", "tz": "pose_Tz"}
 
-#: Columns of the OpenFace view before its ``AUxx_r`` columns.
-OPENFACE_BASE_COLUMNS = ("frame", "timestamp", "confidence", "success",
+#: The namings of the track table's columns (``track --columns``).
+TABLE_NAMINGS = ("long", "short")
+
+#: Columns of the OpenFace view before its ``AUxx_r`` columns (OpenFace 2's names and order).
+OPENFACE_BASE_COLUMNS = ("frame", "face_id", "timestamp", "confidence", "success",
                          "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
 
 _AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
@@ -143,6 +149,24 @@ def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, A
     return {short: row.get(long) for long, short in names.items()}
 
 
+def short_table(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> tuple[list[dict], list[str]]:
+    """The rows of a long table under the short names, and the short columns.
+
+    Parameters
+    ----------
+    model : CandideModel
+    rows : sequence of mapping
+        Keyed by long column names.
+
+    Returns
+    -------
+    rows : list of dict
+    columns : list of str
+    """
+    names = short_column_names(model)
+    return [shorten_row(r, names) for r in rows], list(names.values())
+
+
 def action_units_of(name: str) -> tuple[int, ...]:
     """FACS action units a unit's name cites: ``"AUV11 Jaw drop (AU26/27)"`` -> ``(26, 27)``,
     ``"AUV3 Brow lowerer (AU4)"`` -> ``(4,)``, a name without ``(AU…)`` -> ``()``.
@@ -206,9 +230,11 @@ def openface_row(model: CandideModel, row: Mapping[str, Any],
                  au_map: Mapping[int, Sequence[int]] | None = None) -> dict[str, Any]:
     """One row of the OpenFace view of a row of the long table.
 
-    ``pose_R*`` are OpenFace's: radians, the Euler angles ``R = R_x R_y R_z`` of the head's
-    rotation in the OpenCV camera frame (x right, y down, z forward) with a frontal face at 0,
-    i.e. of ``R_cam @ R_FRONTAL`` (``R_cam`` from the row's yaw/pitch/roll,
+    ``frame`` is 1-based as OpenFace's (the long table's ``frame`` + 1), ``face_id`` 0 (one face
+    is tracked), ``success`` 1 where a face was found, ``confidence`` the detector's score (NaN
+    where the landmarks were tracked in a box). ``pose_R*`` are OpenFace's: radians, the Euler
+    angles ``R = R_x R_y R_z`` of the head's rotation in the OpenCV camera frame (x right, y down,
+    z forward) with a frontal face at 0, i.e. of ``R_cam @ R_FRONTAL`` (``R_cam`` from the row's yaw/pitch/roll,
     :func:`candidefit.geometry.rotations.rotation_from_euler`). ``pose_T*`` are the camera's
     translation as is (not millimetres). ``AUxx_r`` are the animation parameters of
     :func:`action_unit_map`, not rescaled to OpenFace's 0-5 (docs/formats.md).
@@ -228,8 +254,9 @@ def openface_row(model: CandideModel, row: Mapping[str, Any],
     """
     au_map = action_unit_map(model) if au_map is None else au_map
     found = str(row.get("face_found")).lower() in ("true", "1", "1.0")
-    out: dict[str, Any] = {"frame": int(_number(row["frame"])), "timestamp": _number(row["time_s"]),
-                           "confidence": _number(row.get("confidence")), "success": int(found)}
+    out: dict[str, Any] = {"frame": int(_number(row["frame"])) + 1, "face_id": 0,
+                           "timestamp": _number(row["time_s"]), "confidence": _number(row.get("confidence")),
+                           "success": int(found)}
     angles = [_number(row.get(c)) for c in ("yaw_deg", "pitch_deg", "roll_deg")]
     if found and all(math.isfinite(a) for a in angles):
         R = rotation_from_euler(*angles) @ R_FRONTAL
@@ -242,6 +269,12 @@ def openface_row(model: CandideModel, row: Mapping[str, Any],
     for au, units in au_map.items():
         out[f"AU{au:02d}_r"] = float(values[list(units)].sum())
     return out
+
+
+def openface_rows(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> list[dict]:
+    """:func:`openface_row` of every row (keyed by :func:`openface_columns`)."""
+    au_map = action_unit_map(model)
+    return [openface_row(model, r, au_map) for r in rows]
 
 
 def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, list[str]]:

@@ -37,12 +37,14 @@ from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
-from candidefit.io.tables import long_columns
+from candidefit.io.gltf import track_glb_bytes
+from candidefit.io.tables import TABLE_NAMINGS, long_columns, openface_columns, openface_rows, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import (
     TMP_PREFIX,
     atomic_path,
+    atomic_write_bytes,
     atomic_write_text,
     remove_stale_temp_files,
     temp_path,
@@ -477,13 +479,14 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
     return out
 
 
-_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl))"
+_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb))"
 
 
 def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
-                  overlay: bool = True) -> dict[str, Any]:
-    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set.
+                  overlay: bool = True, gltf: bool = False) -> dict[str, Any]:
+    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set
+    (and ``NAME_face{k}.morph.glb`` with ``gltf``).
 
     The files are written under temporary names and committed together, ``NAME.json`` last
     (:class:`candidefit.io.fileset.FileSet`): files of an earlier result of the same name that
@@ -506,13 +509,18 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         face without a head pose gets none (its JSON warnings say why).
     overlay : bool
         Write the overlay (skipped when there is no image).
+    gltf : bool
+        Write ``NAME_face{k}.morph.glb`` per face: the units as morph targets, the head pose as
+        the node transform (:meth:`candidefit.fit.result.FitResult.gltf_bytes`; ``model``
+        default :func:`candidefit.model.lookup.load_model`), also for a face without a head pose
+        (then in model coordinates).
 
     Returns
     -------
     dict
         The JSON object written: ``fit.to_dict()`` plus ``outputs``: ``name``, ``json``,
-        ``overlay``, ``meshes`` (paths) and ``files`` (``name``, ``bytes``, ``sha256`` of
-        every file of the set but the JSON).
+        ``overlay``, ``meshes`` (paths), ``gltf`` (paths, only with ``gltf``) and ``files``
+        (``name``, ``bytes``, ``sha256`` of every file of the set but the JSON).
 
     Raises
     ------
@@ -529,6 +537,9 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
                                "meshes": []}
+    gltf_model = (model if model is not None else load_model()) if gltf else None
+    if gltf_model is not None:
+        outputs["gltf"] = []
     with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
         if overlay and fit.image is not None:
             fname = f"{stem}_overlay.png"
@@ -537,6 +548,10 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
             outputs["overlay"] = str(out_dir / fname)
         for k, face in enumerate(fit.faces):
             r = face.result
+            if gltf_model is not None:
+                fname = f"{stem}_face{k}.morph.glb"
+                _write_bytes(files.temp(fname), r.gltf_bytes(gltf_model), out_dir / fname)
+                outputs["gltf"].append(str(out_dir / fname))
             if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
                 continue
             for ext in meshes:
@@ -1146,6 +1161,39 @@ class TrackResult:
     def n_frames(self) -> int:
         return len(self.rows)
 
+    def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
+        """The track as glTF 2.0 binary: the shared :attr:`shape` as the base, the units as morph
+        targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`).
+
+        Parameters
+        ----------
+        model : CandideModel, optional
+            The model tracked with (default :func:`candidefit.model.lookup.load_model`).
+
+        Returns
+        -------
+        bytes
+
+        Raises
+        ------
+        InputError
+            No frame with a face, rows not of ``model``, pygltflib not installed.
+        """
+        model = model if model is not None else load_model()
+        return track_glb_bytes(model, self.rows, self.shape)
+
+    def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
+        """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
+        data = self.gltf_bytes(model)
+        try:
+            return atomic_write_bytes(path, data)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+
+    def openface_rows(self, model: CandideModel | None = None) -> list[dict]:
+        """The OpenFace view of :attr:`rows` (:func:`candidefit.io.tables.openface_rows`)."""
+        return openface_rows(model if model is not None else load_model(), self.rows)
+
     @property
     def n_found(self) -> int:
         return sum(1 for r in self.rows if r["face_found"])
@@ -1190,6 +1238,9 @@ def track_video(
     min_score: float | None = None,
     detect_every: int = DETECT_EVERY_DEFAULT,
     frames=None,
+    columns: str = "long",
+    openface: bool = False,
+    gltf: bool = False,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -1246,6 +1297,17 @@ def track_video(
     frames : iterable of (int, float, ndarray), optional
         Frames already opened (a camera or stream: :func:`candidefit.photo.live.open_source`),
         with ``fps``, ``frame_count`` and ``close()``; ``video`` then only names the run.
+    columns : str
+        Column names of the table files: ``'long'`` (default, ``yaw_deg``,
+        ``animation:AUV11 Jaw drop (AU26/27)``) or ``'short'`` (``pose_Ry``, ``AUV11``,
+        :func:`candidefit.io.tables.short_column_names`); :attr:`TrackResult.rows` keep the long
+        names either way.
+    openface : bool
+        Also write ``NAME_track.openface.csv``, the OpenFace-style view
+        (:func:`candidefit.io.tables.openface_row`).
+    gltf : bool
+        Also write ``NAME_track.glb``, the units as morph targets with one keyframe per frame
+        (:meth:`TrackResult.gltf_bytes`; skipped with a warning when no frame has a face).
 
     Returns
     -------
@@ -1274,6 +1336,9 @@ def track_video(
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
                          param="progress")
+    if columns not in TABLE_NAMINGS:
+        raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {columns!r}", param="columns")
+    exports = _TrackExports(model, columns, bool(openface), bool(gltf))
     smoother = ExponentialSmoother(smooth) if smooth is not None else None
     from candidefit.photo.detect import BoxLandmarker
 
@@ -1287,7 +1352,7 @@ def track_video(
         fps, total = frames.fps, frames.frame_count
         out_dir = check_output_dir(out_dir)
         stem = name if name is not None else output_name(video.stem)[0]
-        columns = table_columns(model)
+        table_cols = table_columns(model)
         rows: list[dict] = []
         shapes: list[np.ndarray] = []
         fixed_shape: np.ndarray | None = None
@@ -1353,14 +1418,14 @@ def track_video(
             frames.close()
         extra = {"redetected": redetected, "timing": stages, "detect_every": policy.every}
         try:
-            return _commit_track(fset, writer, video, stem, rows, columns, fixed_shape, wlist, rejected,
-                                 interrupted, extra)
+            return _commit_track(fset, writer, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
+                                 interrupted, extra, exports)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or fset.committed:
                 raise
             fset.discard()
-            return _commit_track(fset, None, video, stem, rows, columns, fixed_shape, wlist, rejected,
-                                 getattr(exc, "signum", int(signal.SIGINT)), extra)
+            return _commit_track(fset, None, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
+                                 getattr(exc, "signum", int(signal.SIGINT)), extra, exports)
         finally:
             fset.discard()
 
@@ -1410,13 +1475,50 @@ def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
     return caught
 
 
-_TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet)|_overlay\.mp4)"
-_PARTIAL_FILES = r"_track\.partial\.(csv|parquet)"
+_TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet|openface\.csv|glb)|_overlay\.mp4)"
+_PARTIAL_FILES = r"_track\.partial\.(csv|parquet|openface\.csv|glb)"
+
+
+@dataclass(frozen=True)
+class _TrackExports:
+    """What a track writes beside its table (:func:`track_video`'s ``columns``, ``openface``,
+    ``gltf``) and the model the rows are of."""
+
+    model: CandideModel
+    columns: str = "long"
+    openface: bool = False
+    gltf: bool = False
+
+    def write(self, target: FileSet, base: str, rows: list, shape: np.ndarray | None, files: dict,
+              warnings_out: list) -> None:
+        """Write the table files (CSV, Parquet when pyarrow imports) and the extra files of
+        ``base`` into ``target``, recording their paths in ``files``."""
+        out_dir = target.folder
+        table_rows, columns = (short_table(self.model, rows) if self.columns == "short"
+                               else (rows, table_columns(self.model)))
+        names = [f"{base}.csv"] + ([f"{base}.parquet"] if _have_pyarrow() else [])
+        temps = [target.temp(n) for n in names]
+        _write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
+        files["table"] = [str(out_dir / n) for n in names]
+        if self.openface:
+            fname = f"{base}.openface.csv"
+            _write_bytes(target.temp(fname), _csv_text(openface_rows(self.model, rows),
+                                                       openface_columns(self.model)).encode("utf-8"),
+                         out_dir / fname)
+            files["openface"] = str(out_dir / fname)
+        if self.gltf:
+            files["gltf"] = None
+            if not any(r["face_found"] for r in rows):
+                warnings_out.append("no frame has a face: no glTF written")
+                return
+            fname = f"{base}.glb"
+            _write_bytes(target.temp(fname), track_glb_bytes(self.model, rows, shape), out_dir / fname)
+            files["gltf"] = str(out_dir / fname)
 
 
 def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, columns: list,
                   shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None,
-                  extra: dict | None = None) -> TrackResult:
+                  extra: dict | None = None, exports: _TrackExports | None = None) -> TrackResult:
     """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
     ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
     or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
@@ -1424,6 +1526,7 @@ def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, col
     leaves an earlier complete set in place."""
     out_dir = fset.folder
     partial = interrupted is not None
+    exports = exports if exports is not None else _TrackExports(load_model())
     files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
     if partial:
         fset.discard()  # the overlay video of the frames done is not kept
@@ -1438,13 +1541,11 @@ def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, col
             files["video"] = str(out_dir / f"{stem}_overlay.mp4")
         target, base = fset, f"{stem}_track"
     with target:
-        names = [f"{base}.csv"] + ([f"{base}.parquet"] if _have_pyarrow() else [])
-        temps = [target.temp(n) for n in names]
-        _write_table_files(rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
-        files["table"] = [str(out_dir / n) for n in names]
+        export_warnings: list[str] = []
+        exports.write(target, base, rows, shape, files, export_warnings)
         files["json"] = str(out_dir / target.manifest)
-        result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
-                             complete=not partial, interrupted=interrupted, **(extra or {}))
+        result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows) + export_warnings,
+                             rejected, complete=not partial, interrupted=interrupted, **(extra or {}))
         doc = {"video": str(video), **result.summary()}
         doc.pop("files")
         doc["outputs"] = {**files, "files": target.listing()}

@@ -1,0 +1,494 @@
+"""glTF 2.0 binary (``.glb``) export of a fitted face with the animation units as morph targets.
+
+The file holds one node with one mesh:
+
+* **base mesh**: the subject's neutral face ``v̄ + S·s`` (Eq. 1 without the actions), model units,
+  every vertex in model order (CANDIDE-3: 113 vertices, 184 triangles; 9 vertices no triangle uses
+  are kept so that vertex ``i`` is the model's vertex ``i``);
+* **morph targets**: one per animation unit (65), target ``k`` the unit's displacement field
+  (column ``k`` of ``A``, model units), so ``base + Σ_k a_k · target_k = v̂`` (Eq. 1); named by the
+  unit's short id (``AUV11``, ``FAP3``) in ``mesh.extras.targetNames`` (the names Blender and
+  three.js read), the long names in ``mesh.extras.unitNames``;
+* **default weights**: the fitted animation parameters ``a``;
+* **node transform**: the head pose, ``world = F (R X + t)`` with the pose camera's ``R``, ``t``
+  (model to OpenCV camera, :meth:`candidefit.fit.result.FitResult.pose_camera`) and
+  ``F = diag(1, -1, -1)`` (:data:`~candidefit.geometry.rotations.R_FRONTAL`): the glTF world is
+  the camera's frame with glTF's axes (x right, y up, z toward the viewer; the camera at the
+  origin looking down −z), and a frontal face has the identity rotation;
+* for a track, **one animation** with one keyframe per frame (``LINEAR``), timed by the video's
+  time stamps (seconds): the morph weights and the node's rotation and translation.
+
+``asset.extras.candidefit`` records the model fingerprint, the shape parameters and unit names.
+Only this module imports pygltflib (``pip install 'candidefit[gltf]'``); :func:`read_glb` reads
+the files back (the tests' round trip).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from candidefit.errors import InputError
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
+from candidefit.model.candide import CandideModel
+from candidefit.util.atomic import atomic_write_bytes
+
+__all__ = [
+    "INSTALL_HINT",
+    "HeadPose",
+    "MorphAnimation",
+    "GlbContent",
+    "glb_bytes",
+    "write_glb",
+    "track_animation",
+    "track_glb_bytes",
+    "read_glb",
+]
+
+INSTALL_HINT = "pip install 'candidefit[gltf]'"
+
+_FLOAT, _UINT = 5126, 5125  # glTF component types
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+
+
+def _pygltflib():
+    try:
+        import pygltflib
+    except ImportError as exc:
+        raise InputError(f"glTF export needs pygltflib ({exc}): {INSTALL_HINT}") from None
+    return pygltflib
+
+
+@dataclass(frozen=True)
+class HeadPose:
+    """A head pose: model to OpenCV camera coordinates, ``X_cam = scale · R X + t``.
+
+    Attributes
+    ----------
+    rotation : ndarray, shape (3, 3)
+    translation : ndarray, shape (3,)
+        Model units.
+    scale : float
+        1 for the pinhole pose camera.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float = 1.0
+
+    def node_transform(self) -> tuple[list[float], list[float], list[float]]:
+        """The glTF node's ``rotation`` (unit quaternion x, y, z, w), ``translation`` and ``scale``
+        of ``world = F (scale · R X + t)``, ``F = diag(1, -1, -1)`` (module docstring).
+
+        Returns
+        -------
+        rotation, translation, scale : list of float
+        """
+        q = Rotation.from_matrix(R_FRONTAL @ np.asarray(self.rotation, dtype=float)).as_quat()
+        t = R_FRONTAL @ np.asarray(self.translation, dtype=float)
+        return [float(v) for v in q], [float(v) for v in t], [float(self.scale)] * 3
+
+
+@dataclass(frozen=True)
+class MorphAnimation:
+    """Keyframes of a track: one per frame.
+
+    Attributes
+    ----------
+    times : ndarray, shape (F,)
+        Seconds, strictly increasing.
+    weights : ndarray, shape (F, K)
+        Animation parameters per frame.
+    poses : list of HeadPose, optional
+        One per frame (None: the node does not move).
+    """
+
+    times: np.ndarray
+    weights: np.ndarray
+    poses: Sequence[HeadPose] | None = None
+
+
+def _vector(values: Any, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).ravel()
+    if arr.size != n:
+        raise InputError(f"{name} must have {n} values (one per unit of the model), got {arr.size}", param=name)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} contains NaN or infinite values", param=name)
+    return arr
+
+
+class _Blob:
+    """The binary chunk and the buffer views and accessors pointing into it."""
+
+    def __init__(self, lib):
+        self.lib = lib
+        self.data = bytearray()
+        self.views: list = []
+        self.accessors: list = []
+
+    def add(self, arr: np.ndarray, accessor_type: str, target: int | None = None, minmax: bool = False) -> int:
+        """Append ``arr`` (float32, or uint32 indices) and return its accessor's index."""
+        component = _UINT if arr.dtype.kind in "ui" else _FLOAT
+        arr = np.ascontiguousarray(arr, dtype="<u4" if component == _UINT else "<f4")
+        self.data.extend(b"\x00" * (-len(self.data) % 4))
+        self.views.append(self.lib.BufferView(buffer=0, byteOffset=len(self.data), byteLength=arr.nbytes,
+                                              target=target))
+        self.data.extend(arr.tobytes())
+        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[accessor_type]
+        flat = arr.reshape(-1, width)
+        acc = self.lib.Accessor(bufferView=len(self.views) - 1, componentType=component, count=flat.shape[0],
+                                type=accessor_type)
+        if minmax:
+            acc.min = [float(v) for v in flat.min(axis=0)]
+            acc.max = [float(v) for v in flat.max(axis=0)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def _continuous_quaternions(quats: np.ndarray) -> np.ndarray:
+    """Flip signs so that consecutive quaternions are in one hemisphere (shortest interpolation)."""
+    out = quats.copy()
+    for k in range(1, len(out)):
+        if float(out[k] @ out[k - 1]) < 0.0:
+            out[k] = -out[k]
+    return out
+
+
+def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
+              track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None) -> bytes:
+    """The ``.glb`` of a face: base ``v̄ + S·s``, the animation units as morph targets, weights ``a``
+    (Eq. 1), the head pose as node transform, and a track's keyframes (module docstring).
+
+    Parameters
+    ----------
+    model : CandideModel
+    shape : array_like, shape (K_s,)
+        Shape parameters ``s`` (the base mesh).
+    animation : array_like, shape (K_a,)
+        Animation parameters ``a`` (the default morph weights).
+    pose : HeadPose, optional
+        The node transform (None: identity, the face in model coordinates).
+    track : MorphAnimation, optional
+        Keyframes of a track (one animation).
+    extras : mapping, optional
+        JSON-able values added to ``asset.extras.candidefit``.
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    InputError
+        Parameters of the wrong length or not finite, keyframes that do not fit (naming the
+        argument), pygltflib not installed.
+    """
+    lib = _pygltflib()
+    s = _vector(shape, model.n_shape_units, "shape")
+    a = _vector(animation, model.n_animation_units, "animation")
+    n, k_a = model.n_vertices, model.n_animation_units
+    base = model.deform(s, None)
+    blob = _Blob(lib)
+    position = blob.add(base, "VEC3", _ARRAY_BUFFER, minmax=True)
+    indices = blob.add(model.triangles.astype(np.uint32).ravel(), "SCALAR", _ELEMENT_ARRAY_BUFFER)
+    displacements = np.asarray(model.A, dtype=float).T.reshape(k_a, n, 3)
+    targets = [lib.Attributes(POSITION=blob.add(d, "VEC3", _ARRAY_BUFFER, minmax=True)) for d in displacements]
+    mesh = lib.Mesh(name="candide3", primitives=[lib.Primitive(attributes=lib.Attributes(POSITION=position),
+                                                               indices=indices, mode=4, targets=targets)],
+                    weights=[float(v) for v in a],
+                    extras={"targetNames": list(model.animation_unit_ids),
+                            "unitNames": list(model.animation_unit_names)})
+    node = lib.Node(name="head", mesh=0)
+    if pose is not None:
+        node.rotation, node.translation, node.scale = pose.node_transform()
+    animations = [] if track is None else [_animation(lib, blob, track, k_a)]
+    info = {"model_fingerprint": model.fingerprint, "shape": [float(v) for v in s],
+            "shape_unit_names": list(model.shape_unit_names), "animation_unit_ids": list(model.animation_unit_ids),
+            **dict(extras or {})}
+    gltf = lib.GLTF2(asset=lib.Asset(version="2.0", generator="candidefit", extras={"candidefit": info}),
+                     scene=0, scenes=[lib.Scene(nodes=[0])], nodes=[node], meshes=[mesh],
+                     accessors=blob.accessors, bufferViews=blob.views, animations=animations,
+                     buffers=[lib.Buffer(byteLength=len(blob.data))])
+    gltf.set_binary_blob(bytes(blob.data))
+    return b"".join(gltf.save_to_bytes())
+
+
+def _animation(lib, blob: _Blob, track: MorphAnimation, k_a: int):
+    """The glTF animation of ``track``: morph weights, and the node's rotation and translation."""
+    times = np.asarray(track.times, dtype=float).ravel()
+    weights = np.asarray(track.weights, dtype=float)
+    if times.size == 0:
+        raise InputError("track has no frames", param="track")
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise InputError("track times must be finite and strictly increasing", param="track")
+    if weights.shape != (times.size, k_a) or not np.all(np.isfinite(weights)):
+        raise InputError(f"track weights must be finite, {times.size} x {k_a}, got shape {weights.shape}",
+                         param="track")
+    t_acc = blob.add(times, "SCALAR", minmax=True)
+    samplers = [lib.AnimationSampler(input=t_acc, output=blob.add(weights.ravel(), "SCALAR"),
+                                     interpolation="LINEAR")]
+    channels = [lib.AnimationChannel(sampler=0, target=lib.AnimationChannelTarget(node=0, path="weights"))]
+    if track.poses is not None:
+        if len(track.poses) != times.size:
+            raise InputError(f"track has {len(track.poses)} poses for {times.size} frames", param="track")
+        trs = [p.node_transform() for p in track.poses]
+        quats = _continuous_quaternions(np.array([r for r, _, _ in trs]))
+        for path, values, kind in (("rotation", quats, "VEC4"), ("translation", np.array([t for _, t, _ in trs]),
+                                                                 "VEC3")):
+            samplers.append(lib.AnimationSampler(input=t_acc, output=blob.add(values, kind), interpolation="LINEAR"))
+            channels.append(lib.AnimationChannel(sampler=len(samplers) - 1,
+                                                 target=lib.AnimationChannelTarget(node=0, path=path)))
+    return lib.Animation(name="track", samplers=samplers, channels=channels)
+
+
+def write_glb(path: str | Path, model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
+              track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None) -> Path:
+    """Write :func:`glb_bytes` to ``path`` atomically (:func:`candidefit.util.atomic.atomic_write_bytes`).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        As :func:`glb_bytes`, or the file cannot be written (naming it).
+    """
+    data = glb_bytes(model, shape, animation, pose, track, extras)
+    try:
+        return atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+
+
+def _cell(value: Any) -> float:
+    if value is None or value == "":
+        return math.nan
+    return float(value)
+
+
+def _held(values: np.ndarray) -> np.ndarray:
+    """Each row of ``values`` (F, D) with a non-finite entry replaced by the last finite row
+    before it (the first finite row before that one)."""
+    good = np.all(np.isfinite(values), axis=1)
+    out = values.copy()
+    first = int(np.argmax(good))
+    last = out[first]
+    for k in range(len(out)):
+        if good[k]:
+            last = out[k]
+        else:
+            out[k] = last
+    return out
+
+
+def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
+                    shape: Any = None) -> tuple[np.ndarray, MorphAnimation]:
+    """The shape and keyframes of a track table (rows keyed by the long column names,
+    :func:`candidefit.io.tables.long_columns`).
+
+    One keyframe per row at its ``time_s``. A frame without a face (or without a head pose)
+    holds the values of the last frame that had them (the first such frame's before it).
+    The pose is rebuilt from ``yaw_deg``/``pitch_deg``/``roll_deg`` and ``tx``/``ty``/``tz``
+    (:func:`candidefit.geometry.rotations.rotation_from_euler`).
+
+    Parameters
+    ----------
+    model : CandideModel
+    rows : sequence of mapping
+        The table.
+    shape : array_like, optional
+        The base mesh's shape (the track's shared shape); default the median of the rows'
+        shape columns over the frames with a face.
+
+    Returns
+    -------
+    shape : ndarray
+    animation : MorphAnimation
+
+    Raises
+    ------
+    InputError
+        No rows, no frame with a face, or rows lacking a column (naming ``rows``).
+    """
+    if not rows:
+        raise InputError("the track has no frames", param="rows")
+    anim_cols = [f"animation:{n}" for n in model.animation_unit_names]
+    shape_cols = [f"shape:{n}" for n in model.shape_unit_names]
+    try:
+        times = np.array([_cell(r["time_s"]) for r in rows])
+        weights = np.array([[_cell(r[c]) for c in anim_cols] for r in rows])
+        pose = np.array([[_cell(r[c]) for c in ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz")] for r in rows])
+        shapes = np.array([[_cell(r[c]) for c in shape_cols] for r in rows])
+    except KeyError as exc:
+        raise InputError(f"the track rows lack the column {exc.args[0]!r}", param="rows") from None
+    if not np.any(np.all(np.isfinite(weights), axis=1)):
+        raise InputError("no frame of the track has a face", param="rows")
+    if shape is None:
+        found = np.all(np.isfinite(shapes), axis=1)
+        shape = np.median(shapes[found], axis=0)
+    poses = None
+    if np.any(np.all(np.isfinite(pose), axis=1)):
+        held = _held(pose)
+        R = rotation_from_euler(held[:, 0], held[:, 1], held[:, 2])
+        poses = [HeadPose(R[k], held[k, 3:]) for k in range(len(rows))]
+    return np.asarray(shape, dtype=float), MorphAnimation(times, _held(weights), poses)
+
+
+def track_glb_bytes(model: CandideModel, rows: Sequence[Mapping[str, Any]], shape: Any = None,
+                    extras: Mapping[str, Any] | None = None) -> bytes:
+    """The ``.glb`` of a track: :func:`track_animation`'s shape as the base, the first keyframe
+    as the default weights and node transform, and the animation.
+
+    Parameters
+    ----------
+    model : CandideModel
+    rows : sequence of mapping
+        The track table (long column names).
+    shape : array_like, optional
+        As :func:`track_animation`.
+    extras : mapping, optional
+        As :func:`glb_bytes`.
+
+    Returns
+    -------
+    bytes
+    """
+    s, track = track_animation(model, rows, shape)
+    pose = None if track.poses is None else track.poses[0]
+    return glb_bytes(model, s, track.weights[0], pose, track, extras)
+
+
+@dataclass(frozen=True)
+class GlbContent:
+    """What :func:`read_glb` reads back from a ``.glb`` of :func:`glb_bytes`.
+
+    Attributes
+    ----------
+    base : ndarray, shape (N, 3)
+    triangles : ndarray, shape (T, 3)
+    targets : ndarray, shape (K, N, 3)
+    target_names, unit_names : list of str
+    weights : ndarray, shape (K,)
+    rotation, translation, scale : ndarray or None
+        The node's transform (quaternion x, y, z, w); None where the node has none.
+    times : ndarray or None
+        The animation's keyframe times.
+    frame_weights : ndarray (F, K) or None
+    frame_rotations : ndarray (F, 4) or None
+    frame_translations : ndarray (F, 3) or None
+    n_animations : int
+    extras : dict
+        ``asset.extras.candidefit``.
+    """
+
+    base: np.ndarray
+    triangles: np.ndarray
+    targets: np.ndarray
+    target_names: list
+    unit_names: list
+    weights: np.ndarray
+    rotation: np.ndarray | None
+    translation: np.ndarray | None
+    scale: np.ndarray | None
+    times: np.ndarray | None = None
+    frame_weights: np.ndarray | None = None
+    frame_rotations: np.ndarray | None = None
+    frame_translations: np.ndarray | None = None
+    n_animations: int = 0
+    extras: dict = field(default_factory=dict)
+
+    def vertices(self, weights: Any = None) -> np.ndarray:
+        """Model-coordinate vertices ``base + Σ_k w_k target_k`` (Eq. 1; default: :attr:`weights`)."""
+        w = self.weights if weights is None else np.asarray(weights, dtype=float)
+        return self.base + np.tensordot(w, self.targets, axes=1)
+
+    def world_vertices(self, weights: Any = None, frame: int | None = None) -> np.ndarray:
+        """:meth:`vertices` under the node's transform (``frame``: the animation's keyframe)."""
+        if frame is not None:
+            assert self.frame_weights is not None
+            v = self.vertices(self.frame_weights[frame])
+            q = None if self.frame_rotations is None else self.frame_rotations[frame]
+            t = None if self.frame_translations is None else self.frame_translations[frame]
+        else:
+            v, q, t = self.vertices(weights), self.rotation, self.translation
+        if self.scale is not None:
+            v = v * self.scale
+        if q is not None:
+            v = Rotation.from_quat(q).apply(v)
+        return v if t is None else v + t
+
+
+def _target_position(target: Any) -> int:
+    """The POSITION accessor of a morph target (pygltflib reads targets back as plain dicts)."""
+    return target["POSITION"] if isinstance(target, Mapping) else target.POSITION
+
+
+def read_glb(source: str | Path | bytes) -> GlbContent:
+    """Read back a ``.glb`` of :func:`glb_bytes` (its first mesh, node and animation).
+
+    Parameters
+    ----------
+    source : str, Path or bytes
+        A file or its content.
+
+    Returns
+    -------
+    GlbContent
+
+    Raises
+    ------
+    InputError
+        Not a glTF binary of this kind (naming the file and what is missing).
+    """
+    lib = _pygltflib()
+    where = None if isinstance(source, bytes | bytearray) else Path(source)
+    data = bytes(source) if where is None else where.read_bytes()  # type: ignore[arg-type]
+    if data[:4] != b"glTF":
+        raise InputError("not a glTF binary (.glb)", where)
+    try:
+        gltf = lib.GLTF2.load_from_bytes(data)
+        blob = gltf.binary_blob()
+
+        def arr(index: int) -> np.ndarray:
+            acc = gltf.accessors[index]
+            view = gltf.bufferViews[acc.bufferView]
+            width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[acc.type]
+            dtype = "<u4" if acc.componentType == _UINT else "<f4"
+            start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+            out = np.frombuffer(blob, dtype=dtype, count=acc.count * width, offset=start)
+            return out.reshape(acc.count, width).astype(np.int64 if dtype == "<u4" else np.float64)
+
+        mesh, node = gltf.meshes[0], gltf.nodes[0]
+        prim = mesh.primitives[0]
+        extras = dict(mesh.extras or {})
+        content: dict[str, Any] = dict(
+            base=arr(prim.attributes.POSITION), triangles=arr(prim.indices).reshape(-1, 3),
+            targets=np.array([arr(_target_position(t)) for t in prim.targets]),
+            target_names=list(extras.get("targetNames", [])), unit_names=list(extras.get("unitNames", [])),
+            weights=np.asarray(mesh.weights or [0.0] * len(prim.targets), dtype=float),
+            rotation=None if node.rotation is None else np.asarray(node.rotation, dtype=float),
+            translation=None if node.translation is None else np.asarray(node.translation, dtype=float),
+            scale=None if node.scale is None else np.asarray(node.scale, dtype=float),
+            n_animations=len(gltf.animations or []),
+            extras=dict((gltf.asset.extras or {}).get("candidefit", {})))
+        if gltf.animations:
+            anim = gltf.animations[0]
+            for ch in anim.channels:
+                sampler = anim.samplers[ch.sampler]
+                content["times"] = arr(sampler.input).ravel()
+                values = arr(sampler.output)
+                key = {"weights": "frame_weights", "rotation": "frame_rotations",
+                       "translation": "frame_translations"}[ch.target.path]
+                content[key] = values.reshape(content["times"].size, -1)
+    except (IndexError, KeyError, TypeError, ValueError, AttributeError, struct.error) as exc:
+        raise InputError(f"not a candidefit glTF binary: {exc}", where) from None
+    return GlbContent(**content)

@@ -1,0 +1,241 @@
+"""Tests of the glTF export (candidefit.io.gltf, FitResult.gltf_bytes, TrackResult.gltf_bytes,
+``fit --gltf``, ``track --gltf/--openface/--columns``): read back with pygltflib and trimesh."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pygltflib")
+
+from candidefit.errors import InputError  # noqa: E402
+from candidefit.fit.fitting import fit_landmarks  # noqa: E402
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler  # noqa: E402
+from candidefit.io.gltf import HeadPose, glb_bytes, read_glb, track_glb_bytes, write_glb  # noqa: E402
+from candidefit.io.landmarks import read_landmarks  # noqa: E402
+from candidefit.io.tables import long_columns, openface_columns, short_columns  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def fitted(shared_dir, model):
+    lm = read_landmarks(shared_dir / "images" / "image_0010.pts")
+    return fit_landmarks(lm, model=model, image_size=(1280, 1024))
+
+
+def test_fit_glb_round_trip(fitted, model):
+    r = fitted
+    assert r.has_pose
+    c = read_glb(r.gltf_bytes(model))
+    assert c.targets.shape == (65, 113, 3) and c.base.shape == (113, 3) and c.triangles.shape == (184, 3)
+    np.testing.assert_array_equal(c.triangles, model.triangles)
+    assert c.target_names == list(model.animation_unit_ids) and c.target_names[1] == "AUV11"
+    assert c.unit_names[1] == "AUV11 Jaw drop (AU26/27)" and len(set(c.target_names)) == 65
+    # base = v̄ + S·s, targets = columns of A, default weights = a: together v̂ (Eq. 1)
+    np.testing.assert_allclose(c.base, model.deform(r.shape, None), atol=1e-6)
+    np.testing.assert_allclose(c.targets[1], model.A[:, 1].reshape(-1, 3), atol=1e-7)
+    np.testing.assert_allclose(c.weights, r.animation, atol=1e-7)
+    np.testing.assert_allclose(c.vertices(), r.mesh.v_hat, atol=1e-5)
+    # the node transform is the head pose: glTF world = F · camera coordinates, F = diag(1, -1, -1)
+    np.testing.assert_allclose(c.world_vertices(), r.camera_vertices() @ R_FRONTAL, atol=1e-5 * np.abs(
+        r.camera_vertices()).max())
+    np.testing.assert_allclose(np.linalg.norm(c.rotation), 1.0, atol=1e-6)
+    assert c.n_animations == 0 and c.times is None
+    assert c.extras["model_fingerprint"] == model.fingerprint and c.extras["method"] == r.method
+    assert c.extras["shape_unit_names"] == list(model.shape_unit_names)
+
+
+def test_trimesh_loads_the_base_mesh(fitted, model):
+    trimesh = pytest.importorskip("trimesh")
+    mesh = trimesh.load(io.BytesIO(fitted.gltf_bytes(model)), file_type="glb", force="mesh", process=False)
+    assert mesh.vertices.shape == (113, 3) and mesh.faces.shape == (184, 3)
+    np.testing.assert_array_equal(mesh.faces, model.triangles)
+
+
+def test_frontal_pose_is_the_identity_node(model):
+    c = read_glb(glb_bytes(model, np.zeros(14), np.zeros(65), HeadPose(R_FRONTAL, np.array([0.0, 0.0, 10.0]))))
+    np.testing.assert_allclose(c.rotation, [0.0, 0.0, 0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(c.translation, [0.0, 0.0, -10.0])  # in front of a glTF camera at the origin
+    np.testing.assert_allclose(c.scale, [1.0, 1.0, 1.0])
+    c = read_glb(glb_bytes(model, np.zeros(14), np.zeros(65)))  # no pose: no transform, model coordinates
+    assert c.rotation is None and c.translation is None
+    np.testing.assert_allclose(c.vertices(), model.vertices, atol=1e-6)
+
+
+def test_to_gltf_writes_atomically(fitted, model, tmp_path):
+    path = fitted.to_gltf(tmp_path / "face.glb", model)
+    assert path == tmp_path / "face.glb" and path.read_bytes() == fitted.gltf_bytes(model)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.glb"]  # no temporary file left
+    (tmp_path / "taken.glb").mkdir()
+    with pytest.raises(InputError, match=r"taken\.glb: cannot write"):
+        fitted.to_gltf(tmp_path / "taken.glb", model)
+
+
+def test_bad_input(fitted, model, tmp_path):
+    with pytest.raises(InputError, match="animation must have 65 values"):
+        glb_bytes(model, np.zeros(14), np.zeros(3))
+    with pytest.raises(InputError, match="shape contains NaN"):
+        glb_bytes(model, np.full(14, np.nan), np.zeros(65))
+    other = dataclasses.replace(model, vertices=model.vertices * 1.1)
+    with pytest.raises(InputError, match="not of this model"):
+        fitted.gltf_bytes(other)
+    bad = tmp_path / "x.glb"
+    bad.write_bytes(b"not a glb")
+    with pytest.raises(InputError, match=r"x\.glb: not a glTF binary"):
+        read_glb(bad)
+
+
+def _rows(model, n=6, missing=(2,)):
+    """A track table (long names): the jaw opening and the head turning frame by frame."""
+    rows = []
+    for k in range(n):
+        row = dict.fromkeys(long_columns(model), float("nan"))
+        row.update(frame=k, time_s=0.04 * k + 0.5, face_found=k not in missing, e_flip=None)
+        if k not in missing:
+            a = np.zeros(65)
+            a[1] = 0.1 * k  # AUV11 Jaw drop
+            a[3] = -0.05 * k
+            row.update(yaw_deg=5.0 * k, pitch_deg=-2.0 * k, roll_deg=1.0 * k, tx=0.1 * k, ty=-0.2, tz=12.0 + k)
+            row.update({f"animation:{u}": float(v) for u, v in zip(model.animation_unit_names, a, strict=True)})
+            row.update({f"shape:{u}": 0.1 for u in model.shape_unit_names})
+        rows.append(row)
+    return rows
+
+
+def test_track_glb_keyframes(model):
+    rows = _rows(model)
+    c = read_glb(track_glb_bytes(model, rows))
+    assert c.n_animations == 1
+    np.testing.assert_allclose(c.times, [r["time_s"] for r in rows], atol=1e-6)
+    assert c.frame_weights.shape == (6, 65) and c.frame_rotations.shape == (6, 4)
+    assert c.frame_translations.shape == (6, 3)
+    np.testing.assert_allclose(c.base, model.deform(np.full(14, 0.1), None), atol=1e-6)
+    for k, row in enumerate(rows):
+        src = rows[1] if k == 2 else row  # frame 2 has no face: it holds frame 1's values
+        a = np.array([src[f"animation:{u}"] for u in model.animation_unit_names])
+        np.testing.assert_allclose(c.frame_weights[k], a, atol=1e-7)
+        v = model.deform(np.full(14, 0.1), a)
+        np.testing.assert_allclose(c.vertices(c.frame_weights[k]), v, atol=1e-5)
+        R = rotation_from_euler(src["yaw_deg"], src["pitch_deg"], src["roll_deg"])
+        cam = v @ R.T + [src["tx"], src["ty"], src["tz"]]
+        np.testing.assert_allclose(c.world_vertices(frame=k), cam @ R_FRONTAL, atol=1e-5 * 14)
+    # consecutive rotation keys in one hemisphere (shortest interpolation)
+    assert np.all(np.sum(c.frame_rotations[1:] * c.frame_rotations[:-1], axis=1) > 0)
+    # the default weights and node transform are the first frame's
+    np.testing.assert_allclose(c.weights, c.frame_weights[0], atol=1e-7)
+
+
+def test_track_glb_bad_rows(model, tmp_path):
+    rows = _rows(model, 3, missing=(0, 1, 2))
+    with pytest.raises(InputError, match="no frame of the track has a face"):
+        track_glb_bytes(model, rows)
+    rows = _rows(model, 3, missing=())
+    rows[2]["time_s"] = rows[1]["time_s"]
+    with pytest.raises(InputError, match="strictly increasing"):
+        track_glb_bytes(model, rows)
+    del rows[0]["yaw_deg"]
+    with pytest.raises(InputError, match="lack the column 'yaw_deg'"):
+        track_glb_bytes(model, rows)
+    out = write_glb(tmp_path / "a.glb", model, np.zeros(14), np.zeros(65))
+    assert read_glb(out).targets.shape == (65, 113, 3)
+
+
+class _MouthDetector:
+    """The annotated face at quarter size with the jaw dropping 1 px per frame (the frame's grey
+    level says which frame it is: 40·k), and no face in frame 2."""
+
+    def __init__(self, landmarks):
+        self.landmarks = np.asarray(landmarks, dtype=float) / 4.0
+
+    def detect(self, image):
+        from candidefit.photo.detect import Detection, landmarks_box
+
+        k = int(round(float(image.mean()) / 40.0))
+        if k == 2:
+            return []
+        lm = self.landmarks.copy()
+        lm[list(range(5, 12)) + list(range(55, 60)) + list(range(64, 68)), 1] += 1.0 * k
+        return [Detection(tuple(landmarks_box(lm)), lm, "ibug68", 1.0)]
+
+
+def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_path):
+    pytest.importorskip("cv2")
+    from candidefit.photo.pipeline import track_video
+    from videos import write_video
+
+    frames = [np.full((256, 320, 3), 40 * k, np.uint8) for k in range(5)]
+    clip = write_video(frames, tmp_path / "clip.avi")
+    det = _MouthDetector(read_landmarks(shared_dir / "images" / "image_0010.pts"))
+    out = tmp_path / "out"
+    res = track_video(clip, det, out, model=model, write_video=False, settle_frames=1, columns="short",
+                      openface=True, gltf=True)
+    assert res.n_frames == 5 and res.n_found == 4
+    assert res.files["gltf"] == str(out / "clip_track.glb") and res.files["openface"] == str(out / "clip_track.openface.csv")
+    with open(out / "clip_track.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert list(table[0]) == short_columns(model) and len(table) == 5
+    assert float(table[3]["AUV11"]) == pytest.approx(res.rows[3]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
+    with open(out / "clip_track.openface.csv", newline="") as fh:
+        of = list(csv.DictReader(fh))
+    assert list(of[0]) == openface_columns(model) and [r["frame"] for r in of] == ["1", "2", "3", "4", "5"]
+    assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"]
+    assert float(of[4]["AU26_r"]) == pytest.approx(res.rows[4]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
+    c = read_glb(out / "clip_track.glb")
+    times = [r["time_s"] for r in res.rows]
+    assert c.n_animations == 1 and c.times.size == 5 and times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-6)
+    np.testing.assert_allclose(c.times, times, atol=1e-6)
+    for k in (0, 1, 3, 4):  # the fitted vertices of every frame with a face (shape shared from frame 0)
+        r = res.rows[k]
+        s = np.array([r[f"shape:{u}"] for u in model.shape_unit_names])
+        a = np.array([r[f"animation:{u}"] for u in model.animation_unit_names])
+        np.testing.assert_allclose(c.vertices(c.frame_weights[k]), model.deform(s, a), atol=1e-5)
+    assert c.frame_weights[3][1] > c.frame_weights[0][1]  # the jaw opens
+    manifest = json.loads((out / "clip_track.json").read_text())
+    assert {f["name"] for f in manifest["outputs"]["files"]} == {"clip_track.csv", "clip_track.openface.csv",
+                                                                 "clip_track.glb"} | (
+        {"clip_track.parquet"} if (out / "clip_track.parquet").exists() else set())
+    # the default run writes the long table and neither extra (and removes the earlier extras)
+    res = track_video(clip, det, out, model=model, write_video=False, settle_frames=1)
+    with open(out / "clip_track.csv", newline="") as fh:
+        assert next(csv.reader(fh)) == long_columns(model)
+    assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
+    assert "gltf" not in res.files and "openface" not in res.files
+    with pytest.raises(InputError, match="columns must be one of long, short"):
+        track_video(clip, det, out, model=model, write_video=False, columns="tiny")
+
+
+def test_cli_fit_gltf(shared_dir, model_path, tmp_path, capsys):
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    pts = shared_dir / "images" / "image_0010.pts"
+    r = CliRunner().invoke(app, ["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "-o", str(tmp_path),
+                                 "--gltf", "--model", str(model_path)])
+    assert r.exit_code == 0, r.output
+    glb = tmp_path / "landmarks_face0.morph.glb"
+    assert str(glb) in r.stdout
+    doc = json.loads((tmp_path / "landmarks.json").read_text())
+    assert doc["outputs"]["gltf"] == [str(glb)]
+    c = read_glb(glb)
+    a = np.array([doc["faces"][0]["animation"][u] for u in c.unit_names])
+    np.testing.assert_allclose(c.weights, a, atol=1e-6)
+    from candidefit.cli.app import main
+
+    capsys.readouterr()
+    assert main(["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "--gltf"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--gltf writes" in err and "-o DIR" in err
+
+
+def test_docs_formats_is_linked():
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "formats.md").read_text(encoding="utf-8")
+    for word in ("pose_Rx", "AUV11", "AU26_r", "morph target", "OpenFace", "approximation"):
+        assert word in text
+    assert "docs/formats.md" in (root / "README.md").read_text(encoding="utf-8")
