@@ -19,7 +19,12 @@ from candidefit.fit.fitting import fit_landmarks  # noqa: E402
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler  # noqa: E402
 from candidefit.io.gltf import HeadPose, glb_bytes, read_glb, track_glb_bytes, write_glb  # noqa: E402
 from candidefit.io.landmarks import read_landmarks  # noqa: E402
-from candidefit.io.tables import long_columns, openface_columns, short_columns  # noqa: E402
+from candidefit.io.tables import (  # noqa: E402
+    long_columns,
+    openface_columns,
+    read_track_table,
+    short_columns,
+)
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +180,8 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     res = track_video(clip, det, out, model=model, write_video=False, settle_frames=1, columns="short",
                       openface=True, gltf=True)
     assert res.n_frames == 5 and res.n_found == 4
-    assert res.files["gltf"] == str(out / "clip_track.glb") and res.files["openface"] == str(out / "clip_track.openface.csv")
+    assert res.files["gltf"] == str(out / "clip_track.glb")
+    assert res.files["openface"] == str(out / "clip_track.openface.csv")
     with open(out / "clip_track.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert list(table[0]) == short_columns(model) and len(table) == 5
@@ -195,6 +201,14 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
         a = np.array([r[f"animation:{u}"] for u in model.animation_unit_names])
         np.testing.assert_allclose(c.vertices(c.frame_weights[k]), model.deform(s, a), atol=1e-5)
     assert c.frame_weights[3][1] > c.frame_weights[0][1]  # the jaw opens
+    # the short CSV reads back to the rows (long names), and they give the same .glb
+    back = read_track_table(out / "clip_track.csv", model)
+    assert len(back) == 5 and list(back[0]) == long_columns(model)
+    for got, want in zip(back, res.rows, strict=True):
+        assert got.keys() == want.keys()
+        for key, v in want.items():
+            assert got[key] == v or (v != v and got[key] != got[key]), key  # NaN == NaN here
+    assert track_glb_bytes(model, back, res.shape) == (out / "clip_track.glb").read_bytes()
     manifest = json.loads((out / "clip_track.json").read_text())
     assert {f["name"] for f in manifest["outputs"]["files"]} == {"clip_track.csv", "clip_track.openface.csv",
                                                                  "clip_track.glb"} | (

@@ -19,6 +19,7 @@ from candidefit.io.tables import (
     long_columns,
     openface_columns,
     openface_row,
+    read_track_table,
     shape_unit_short_ids,
     short_column_names,
     short_columns,
@@ -148,3 +149,46 @@ def test_check_columns(model):
     other = dataclasses.replace(model, shape_unit_names=tuple(names))
     with pytest.raises(InputError, match=r"missing columns shape:Skull height$"):
         check_columns(long_columns(model), other, "t.csv")
+
+
+def _write_table(path, columns, rows):
+    import csv
+
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(columns)
+        w.writerows(rows)
+    return path
+
+
+def test_read_track_table_bad_input(model, tmp_path):
+    cols = long_columns(model)
+    good = ["0", "0.0", "False"] + [""] * (len(cols) - 3)
+    good[cols.index("shape_fixed")] = good[cols.index("warm_start")] = "False"
+    good[cols.index("detected")] = "1"
+    rows = read_track_table(_write_table(tmp_path / "t.csv", cols, [good]), model)
+    assert len(rows) == 1 and rows[0]["face_found"] is False and rows[0]["e_flip"] is None
+    assert math.isnan(rows[0]["yaw_deg"]) and rows[0]["detected"] == 1
+    # missing columns: one line naming the file and the columns
+    path = _write_table(tmp_path / "m.csv", cols[:-1], [good[:-1]])
+    with pytest.raises(InputError, match=r"m\.csv: .*missing columns animation:FAP64 bend_nose$") as info:
+        read_track_table(path, model)
+    assert "\n" not in str(info.value)
+    # a table of another model
+    names = list(model.animation_unit_names)
+    names[0] = "AUV0 Upper lip lifter (AU10)"
+    other = dataclasses.replace(model, animation_unit_names=tuple(names))
+    with pytest.raises(InputError, match=r"missing columns animation:AUV0 Upper lip lifter \(AU10\)$"):
+        read_track_table(tmp_path / "t.csv", other)
+    bad = list(good)
+    bad[cols.index("face_found")] = "maybe"
+    with pytest.raises(InputError, match=r"b\.csv:2: column face_found: bad value 'maybe'"):
+        read_track_table(_write_table(tmp_path / "b.csv", cols, [bad]), model)
+    with pytest.raises(InputError, match=r"s\.csv:2: 3 cells for 100 columns"):
+        read_track_table(_write_table(tmp_path / "s.csv", cols, [["1", "2", "3"]]), model)
+    (tmp_path / "e.csv").write_bytes(b"")
+    with pytest.raises(InputError, match=r"e\.csv:1: empty file"):
+        read_track_table(tmp_path / "e.csv", model)
+    (tmp_path / "u.csv").write_bytes(b"\xff\xfe")
+    with pytest.raises(InputError, match=r"u\.csv: not a UTF-8 text file"):
+        read_track_table(tmp_path / "u.csv", model)

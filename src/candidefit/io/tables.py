@@ -11,6 +11,8 @@ takes the action-unit intensities from the units whose names cite FACS action un
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -23,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from candidefit.errors import InputError
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
+from candidefit.util.files import read_regular_file
 
 __all__ = [
     "BASE_COLUMNS",
@@ -41,7 +44,12 @@ __all__ = [
     "openface_row",
     "missing_columns",
     "check_columns",
+    "TRACK_TABLE_MAX_BYTES",
+    "read_track_table",
 ]
+
+#: Largest track table :func:`read_track_table` reads (bytes).
+TRACK_TABLE_MAX_BYTES = 512 * 1024 * 1024
 
 #: Columns of the long table before the unit columns, in order.
 BASE_COLUMNS = ("frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "box_y1", "confidence",
@@ -328,3 +336,75 @@ def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path 
         raise InputError(f"not a candidefit track table of this model ({naming} names): missing columns {shown}",
                          path)
     return naming
+
+
+_BOOL_COLUMNS = ("face_found", "shape_fixed", "warm_start")
+_INT_COLUMNS = ("frame", "detected")
+
+
+def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
+    """A cell of a track table as :func:`candidefit.photo.pipeline.frame_row` made it."""
+    try:
+        if column in _BOOL_COLUMNS:
+            if text not in ("True", "False"):
+                raise ValueError
+            return text == "True"
+        if column in _INT_COLUMNS:
+            return int(text)
+        if column == "e_flip":
+            return None if text == "" else int(text)
+        return math.nan if text == "" else float(text)
+    except ValueError:
+        shown = text if len(text) <= 40 else text[:40] + "…"
+        raise InputError(f"column {column}: bad value {shown!r}", path, line) from None
+
+
+def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
+    """Read a track table CSV (``NAME_track.csv``, long or short column names) back into rows
+    keyed by the long names, valued as :func:`candidefit.photo.pipeline.frame_row` makes them
+    (NaN for empty cells, ``e_flip`` None where no face was found).
+
+    Parameters
+    ----------
+    path : str or Path
+    model : CandideModel
+        The model tracked with (the header must have its columns).
+
+    Returns
+    -------
+    list of dict
+
+    Raises
+    ------
+    InputError
+        One line naming the file (and line): not a regular file or too large, not UTF-8, no
+        header, missing columns (:func:`check_columns`: a table of another model), a row of the
+        wrong length or a bad value.
+    """
+    path = Path(path)
+    data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError("not a UTF-8 text file", path) from None
+    reader = csv.reader(io.StringIO(text))
+    header = next(reader, None)
+    if not header:
+        raise InputError("empty file: no header row", path, 1)
+    naming = check_columns(header, model, path)
+    long_of = {short: long for long, short in short_column_names(model).items()} if naming == "short" else None
+    columns = long_columns(model)
+    known = set(columns)
+    rows: list[dict[str, Any]] = []
+    for line, cells in enumerate(reader, start=2):
+        if not cells:
+            continue
+        if len(cells) != len(header):
+            raise InputError(f"{len(cells)} cells for {len(header)} columns", path, line)
+        row: dict[str, Any] = {}
+        for column, cell in zip(header, cells, strict=True):
+            name = column if long_of is None else long_of.get(column, column)
+            if name in known:  # other columns are left out
+                row[name] = _parse_cell(name, cell, path, line)
+        rows.append({c: row[c] for c in columns})
+    return rows
