@@ -15,6 +15,7 @@ import csv
 import io
 import math
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -243,7 +244,8 @@ def openface_row(model: CandideModel, row: Mapping[str, Any],
     where the landmarks were tracked in a box). ``pose_R*`` are OpenFace's: radians, the Euler
     angles ``R = R_x R_y R_z`` of the head's rotation in the OpenCV camera frame (x right, y down,
     z forward) with a frontal face at 0, i.e. of ``R_cam @ R_FRONTAL`` (``R_cam`` from the row's yaw/pitch/roll,
-    :func:`candidefit.geometry.rotations.rotation_from_euler`). ``pose_T*`` are the camera's
+    :func:`candidefit.geometry.rotations.rotation_from_euler`; at ``pose_Ry = ±π/2`` ``pose_Rz``
+    is 0, the rest in ``pose_Rx``). ``pose_T*`` are the camera's
     translation as is (not millimetres). ``AUxx_r`` are the animation parameters of
     :func:`action_unit_map`, not rescaled to OpenFace's 0-5 (docs/formats.md).
 
@@ -268,7 +270,9 @@ def openface_row(model: CandideModel, row: Mapping[str, Any],
     angles = [_number(row.get(c)) for c in ("yaw_deg", "pitch_deg", "roll_deg")]
     if found and all(math.isfinite(a) for a in angles):
         R = rotation_from_euler(*angles) @ R_FRONTAL
-        rx, ry, rz = Rotation.from_matrix(R).as_euler("XYZ")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # gimbal lock (pose_Ry = ±90°): pose_Rz set to 0
+            rx, ry, rz = Rotation.from_matrix(R).as_euler("XYZ")
     else:
         rx = ry = rz = math.nan
     out.update(pose_Tx=_number(row.get("tx")), pose_Ty=_number(row.get("ty")), pose_Tz=_number(row.get("tz")),
