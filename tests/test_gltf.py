@@ -253,3 +253,30 @@ def test_docs_formats_is_linked():
     for word in ("pose_Rx", "AUV11", "AU26_r", "morph target", "OpenFace", "approximation"):
         assert word in text
     assert "docs/formats.md" in (root / "README.md").read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_cli_track_gltf_openface_short(shared_dir, model, fast_detector, tmp_path):
+    """``track --gltf --openface --columns short`` on a 3-frame clip of a photo (dlib)."""
+    cv2 = pytest.importorskip("cv2")
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+    from videos import shifted_clip
+
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    img = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    clip = shifted_clip(img, 3, tmp_path / "clip.avi")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--no-video", "--no-progress", "--gltf",
+                                 "--openface", "--columns", "short"])
+    assert r.exit_code == 0, r.output
+    assert str(out / "clip_track.glb") in r.stdout and str(out / "clip_track.openface.csv") in r.stdout
+    rows = read_track_table(out / "clip_track.csv", model)
+    c = read_glb(out / "clip_track.glb")
+    assert c.n_animations == 1 and c.targets.shape[0] == 65
+    np.testing.assert_allclose(c.times, [row["time_s"] for row in rows], atol=1e-6)
+    with open(out / "clip_track.openface.csv", newline="") as fh:
+        assert [row["success"] for row in csv.DictReader(fh)] == ["1", "1", "1"]
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--columns", "tiny"])
+    assert r.exit_code != 0 and "--columns must be long or short" in str(r.exception)
