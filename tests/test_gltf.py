@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import io
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +94,12 @@ def test_bad_input(fitted, model, tmp_path):
     bad.write_bytes(b"not a glb")
     with pytest.raises(InputError, match=r"x\.glb: not a glTF binary"):
         read_glb(bad)
+    with pytest.raises(InputError, match="directory"):  # refused before it is opened
+        read_glb(tmp_path)
+    with pytest.raises(InputError, match="glTF binary version 0, not 2"):
+        read_glb(b"glTF" + bytes(20))
+    with pytest.raises(InputError, match="not a candidefit glTF binary"):
+        read_glb(b"glTF" + struct.pack("<II", 2, 20) + bytes(8))
 
 
 def _rows(model, n=6, missing=(2,)):
@@ -221,6 +228,35 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert "gltf" not in res.files and "openface" not in res.files
     with pytest.raises(InputError, match="columns must be one of long, short"):
         track_video(clip, det, out, model=model, write_video=False, columns="tiny")
+
+
+def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
+    pytest.importorskip("cv2")
+    import candidefit.photo.pipeline as pipeline
+    from videos import write_video
+
+    class _NoFace:
+        def detect(self, image):
+            return []
+
+    clip = write_video([np.zeros((64, 80, 3), np.uint8)] * 2, tmp_path / "clip.avi")
+    res = pipeline.track_video(clip, _NoFace(), tmp_path / "a", model=model, write_video=False, gltf=True)
+    assert res.files["gltf"] is None and "no frame has a face: no glTF written" in res.warnings
+    assert not (tmp_path / "a" / "clip_track.glb").exists() and (tmp_path / "a" / "clip_track.csv").exists()
+
+    def refuse(*args, **kwargs):
+        raise InputError("track times must be finite and strictly increasing", param="track")
+
+    monkeypatch.setattr(pipeline, "track_glb_bytes", refuse)
+    rows = [dict(r, face_found=True) for r in res.rows]  # a table with faces whose glTF is refused
+    exports = pipeline._TrackExports(model, gltf=True)
+    warns: list = []
+    files: dict = {}
+    (tmp_path / "b").mkdir()
+    with pipeline.FileSet(tmp_path / "b", "x.json") as target:
+        exports.write(target, "x", rows, None, files, warns)
+        target.discard()
+    assert files["gltf"] is None and warns == ["no glTF written: track times must be finite and strictly increasing"]
 
 
 def test_cli_fit_gltf(shared_dir, model_path, tmp_path, capsys):

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import struct
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,9 +40,11 @@ from candidefit.errors import InputError
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
 from candidefit.util.atomic import atomic_write_bytes
+from candidefit.util.files import read_regular_file
 
 __all__ = [
     "INSTALL_HINT",
+    "GLB_MAX_BYTES",
     "HeadPose",
     "MorphAnimation",
     "GlbContent",
@@ -53,6 +56,9 @@ __all__ = [
 ]
 
 INSTALL_HINT = "pip install 'candidefit[gltf]'"
+
+#: Largest ``.glb`` :func:`read_glb` reads (bytes).
+GLB_MAX_BYTES = 256 * 1024 * 1024
 
 _FLOAT, _UINT = 5126, 5125  # glTF component types
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -451,11 +457,16 @@ def read_glb(source: str | Path | bytes) -> GlbContent:
     """
     lib = _pygltflib()
     where = None if isinstance(source, bytes | bytearray) else Path(source)
-    data = bytes(source) if where is None else where.read_bytes()  # type: ignore[arg-type]
-    if data[:4] != b"glTF":
+    data = bytes(source) if where is None else read_regular_file(where, GLB_MAX_BYTES, "glTF")  # type: ignore[arg-type]
+    if data[:4] != b"glTF" or len(data) < 12:
         raise InputError("not a glTF binary (.glb)", where)
+    version = struct.unpack("<I", data[4:8])[0]
+    if version != 2:
+        raise InputError(f"glTF binary version {version}, not 2", where)
     try:
-        gltf = lib.GLTF2.load_from_bytes(data)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # pygltflib's notes on odd chunks: the checks below decide
+            gltf = lib.GLTF2.load_from_bytes(data)
         blob = gltf.binary_blob()
 
         def arr(index: int) -> np.ndarray:

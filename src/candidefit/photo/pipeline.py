@@ -1307,7 +1307,8 @@ def track_video(
         (:func:`candidefit.io.tables.openface_row`).
     gltf : bool
         Also write ``NAME_track.glb``, the units as morph targets with one keyframe per frame
-        (:meth:`TrackResult.gltf_bytes`; skipped with a warning when no frame has a face).
+        (:meth:`TrackResult.gltf_bytes`; skipped with a warning when no frame has a face or the
+        time stamps do not increase).
 
     Returns
     -------
@@ -1511,8 +1512,13 @@ class _TrackExports:
             if not any(r["face_found"] for r in rows):
                 warnings_out.append("no frame has a face: no glTF written")
                 return
+            try:
+                data = track_glb_bytes(self.model, rows, shape)
+            except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
+                warnings_out.append(f"no glTF written: {exc.message}")
+                return
             fname = f"{base}.glb"
-            _write_bytes(target.temp(fname), track_glb_bytes(self.model, rows, shape), out_dir / fname)
+            _write_bytes(target.temp(fname), data, out_dir / fname)
             files["gltf"] = str(out_dir / fname)
 
 
