@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import importlib.util
 import io
 import json
 import struct
@@ -13,12 +14,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pygltflib")
+#: The tests that write or read a .glb need pygltflib (extra ``gltf``; not in the core install).
+needs_pygltflib = pytest.mark.skipif(importlib.util.find_spec("pygltflib") is None,
+                                     reason="pygltflib not installed (extra gltf)")
 
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.fit.fitting import fit_landmarks  # noqa: E402
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler  # noqa: E402
-from candidefit.io.gltf import HeadPose, glb_bytes, read_glb, track_glb_bytes, write_glb  # noqa: E402
+from candidefit.io.gltf import (  # noqa: E402
+    INSTALL_HINT,
+    HeadPose,
+    glb_bytes,
+    read_glb,
+    track_animation,
+    track_glb_bytes,
+    write_glb,
+)
 from candidefit.io.landmarks import read_landmarks  # noqa: E402
 from candidefit.io.tables import (  # noqa: E402
     long_columns,
@@ -34,6 +45,7 @@ def fitted(shared_dir, model):
     return fit_landmarks(lm, model=model, image_size=(1280, 1024))
 
 
+@needs_pygltflib
 def test_fit_glb_round_trip(fitted, model):
     r = fitted
     assert r.has_pose
@@ -56,6 +68,7 @@ def test_fit_glb_round_trip(fitted, model):
     assert c.extras["shape_unit_names"] == list(model.shape_unit_names)
 
 
+@needs_pygltflib
 def test_trimesh_loads_the_base_mesh(fitted, model):
     trimesh = pytest.importorskip("trimesh")
     mesh = trimesh.load(io.BytesIO(fitted.gltf_bytes(model)), file_type="glb", force="mesh", process=False)
@@ -63,6 +76,7 @@ def test_trimesh_loads_the_base_mesh(fitted, model):
     np.testing.assert_array_equal(mesh.faces, model.triangles)
 
 
+@needs_pygltflib
 def test_frontal_pose_is_the_identity_node(model):
     c = read_glb(glb_bytes(model, np.zeros(14), np.zeros(65), HeadPose(R_FRONTAL, np.array([0.0, 0.0, 10.0]))))
     np.testing.assert_allclose(c.rotation, [0.0, 0.0, 0.0, 1.0], atol=1e-12)
@@ -73,6 +87,7 @@ def test_frontal_pose_is_the_identity_node(model):
     np.testing.assert_allclose(c.vertices(), model.vertices, atol=1e-6)
 
 
+@needs_pygltflib
 def test_to_gltf_writes_atomically(fitted, model, tmp_path):
     path = fitted.to_gltf(tmp_path / "face.glb", model)
     assert path == tmp_path / "face.glb" and path.read_bytes() == fitted.gltf_bytes(model)
@@ -82,6 +97,7 @@ def test_to_gltf_writes_atomically(fitted, model, tmp_path):
         fitted.to_gltf(tmp_path / "taken.glb", model)
 
 
+@needs_pygltflib
 def test_bad_input(fitted, model, tmp_path):
     with pytest.raises(InputError, match="animation must have 65 values"):
         glb_bytes(model, np.zeros(14), np.zeros(3))
@@ -119,6 +135,7 @@ def _rows(model, n=6, missing=(2,)):
     return rows
 
 
+@needs_pygltflib
 def test_track_glb_keyframes(model):
     rows = _rows(model)
     c = read_glb(track_glb_bytes(model, rows))
@@ -142,6 +159,7 @@ def test_track_glb_keyframes(model):
     np.testing.assert_allclose(c.weights, c.frame_weights[0], atol=1e-7)
 
 
+@needs_pygltflib
 def test_track_glb_bad_rows(model, tmp_path):
     rows = _rows(model, 3, missing=(0, 1, 2))
     with pytest.raises(InputError, match="no frame of the track has a face"):
@@ -155,6 +173,39 @@ def test_track_glb_bad_rows(model, tmp_path):
         track_glb_bytes(model, rows)
     out = write_glb(tmp_path / "a.glb", model, np.zeros(14), np.zeros(65))
     assert read_glb(out).targets.shape == (65, 113, 3)
+
+
+def test_track_animation_holds_missing_frames(model):
+    """The keyframes of a table (no pygltflib needed): times, held values, poses, shape."""
+    rows = _rows(model, 5, missing=(0, 3))
+    shape, track = track_animation(model, rows)
+    np.testing.assert_allclose(shape, np.full(14, 0.1))
+    np.testing.assert_allclose(track.times, [0.5, 0.54, 0.58, 0.62, 0.66])
+    assert track.weights.shape == (5, 65) and track.poses is not None and len(track.poses) == 5
+    assert [w[1] for w in track.weights] == pytest.approx([0.1, 0.1, 0.2, 0.2, 0.4])  # frames 0, 3 held
+    np.testing.assert_allclose(track.poses[3].rotation, rotation_from_euler(10.0, -4.0, 2.0), atol=1e-12)
+    np.testing.assert_allclose(track.poses[0].translation, [0.1, -0.2, 13.0])
+    shape, _ = track_animation(model, rows, shape=np.zeros(14))
+    np.testing.assert_array_equal(shape, np.zeros(14))
+    q, t, sc = HeadPose(R_FRONTAL, np.array([1.0, 2.0, 3.0])).node_transform()
+    assert q == pytest.approx([0.0, 0.0, 0.0, 1.0]) and t == [1.0, -2.0, -3.0] and sc == [1.0, 1.0, 1.0]
+    with pytest.raises(InputError, match="no frame of the track has a face"):
+        track_animation(model, _rows(model, 2, missing=(0, 1)))
+    with pytest.raises(InputError, match="the track has no frames"):
+        track_animation(model, [])
+    rows = _rows(model, 2, missing=())
+    del rows[1]["shape:Chin width"]
+    with pytest.raises(InputError, match="lack the column 'shape:Chin width'"):
+        track_animation(model, rows)
+
+
+def test_without_pygltflib_one_error(model, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pygltflib", None)  # import fails as when it is not installed
+    with pytest.raises(InputError, match="glTF export needs pygltflib") as info:
+        glb_bytes(model, np.zeros(14), np.zeros(65))
+    assert INSTALL_HINT in str(info.value)
 
 
 class _MouthDetector:
@@ -175,6 +226,7 @@ class _MouthDetector:
         return [Detection(tuple(landmarks_box(lm)), lm, "ibug68", 1.0)]
 
 
+@needs_pygltflib
 def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_path):
     pytest.importorskip("cv2")
     from candidefit.photo.pipeline import track_video
@@ -259,6 +311,7 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
     assert files["gltf"] is None and warns == ["no glTF written: track times must be finite and strictly increasing"]
 
 
+@needs_pygltflib
 def test_cli_fit_gltf(shared_dir, model_path, tmp_path, capsys):
     from typer.testing import CliRunner
 
@@ -292,6 +345,7 @@ def test_docs_formats_is_linked():
 
 
 @pytest.mark.slow
+@needs_pygltflib
 def test_cli_track_gltf_openface_short(shared_dir, model, fast_detector, tmp_path):
     """``track --gltf --openface --columns short`` on a 3-frame clip of a photo (dlib)."""
     cv2 = pytest.importorskip("cv2")
