@@ -64,6 +64,15 @@ def test_fit_glb_round_trip(fitted, model):
         r.camera_vertices()).max())
     np.testing.assert_allclose(np.linalg.norm(c.rotation), 1.0, atol=1e-6)
     assert c.n_animations == 0 and c.times is None
+    # the photo's camera: the pose camera's focal length over the 1280 x 1024 image
+    f = r.pose_camera.focal_length
+    assert c.camera["yfov"] == pytest.approx(2.0 * np.arctan(1024 / (2.0 * f))) and c.camera["aspectRatio"] == 1.25
+    # seen by that camera (glTF: looking down -z, y up), the vertices land on the pose camera's pixels
+    w = c.world_vertices()
+    scale = (1024 / 2.0) / np.tan(c.camera["yfov"] / 2.0)
+    px = np.column_stack([640 + scale * w[:, 0] / -w[:, 2], 512 - scale * w[:, 1] / -w[:, 2]])
+    np.testing.assert_allclose(px, r.pose_camera.project(r.mesh.v_hat) - r.pose_camera.principal_point + [640, 512],
+                               atol=1e-3)
     assert c.extras["model_fingerprint"] == model.fingerprint and c.extras["method"] == r.method
     assert c.extras["shape_unit_names"] == list(model.shape_unit_names)
 

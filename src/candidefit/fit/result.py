@@ -535,8 +535,9 @@ class FitResult:
     # --- glTF with the units as morph targets (candidefit.io.gltf) -----------------------------
     def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
         """The result as glTF 2.0 binary: base ``v̄ + S·s``, the animation units as morph targets
-        with the weights ``a`` (Eq. 1), the head pose as the node transform
-        (:func:`candidefit.io.gltf.glb_bytes`; no head pose: the identity, model coordinates).
+        with the weights ``a`` (Eq. 1), the head pose as the node transform and the photo's
+        camera (:func:`candidefit.io.gltf.glb_bytes`; no head pose: the identity, model
+        coordinates, no camera).
 
         Parameters
         ----------
@@ -567,9 +568,11 @@ class FitResult:
             raise InputError("the result is not of this model (its units or mesh differ)", model.path, param="model")
         cam = self.pose_camera
         pose = None if cam is None else gltf.HeadPose(cam.R, cam.t)
+        view = (None if cam is None or self.image_size is None
+                else gltf.PhotoView(cam.focal_length, *self.image_size))
         return gltf.glb_bytes(model, self.shape, self.animation, pose,
                               extras={"method": self.method, "e_flip": int(self.e_flip),
-                                      "reprojection_rmse_px": float(self.reprojection_rmse_px)})
+                                      "reprojection_rmse_px": float(self.reprojection_rmse_px)}, view=view)
 
     def to_gltf(self, path, model: CandideModel | None = None):
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path`` as a Path."""

@@ -47,6 +47,7 @@ __all__ = [
     "GLB_MAX_BYTES",
     "HeadPose",
     "MorphAnimation",
+    "PhotoView",
     "GlbContent",
     "glb_bytes",
     "write_glb",
@@ -100,6 +101,31 @@ class HeadPose:
         q = Rotation.from_matrix(R_FRONTAL @ np.asarray(self.rotation, dtype=float)).as_quat()
         t = R_FRONTAL @ np.asarray(self.translation, dtype=float)
         return [float(v) for v in q], [float(v) for v in t], [float(self.scale)] * 3
+
+
+@dataclass(frozen=True)
+class PhotoView:
+    """The photo's camera: a pinhole camera of ``focal_length`` pixels over a ``width`` x
+    ``height`` image, written as a glTF perspective camera at the world's origin (the principal
+    point is taken to be the image centre: glTF cameras have no offset).
+
+    Attributes
+    ----------
+    focal_length : float
+        Pixels.
+    width, height : int
+        Image size, pixels.
+    """
+
+    focal_length: float
+    width: int
+    height: int
+
+    def perspective(self) -> dict[str, float]:
+        """glTF ``perspective``: ``yfov = 2·atan(height / (2·focal_length))`` (radians),
+        ``aspectRatio = width / height``, ``znear`` 0.01 model units, no ``zfar``."""
+        return {"yfov": 2.0 * math.atan(self.height / (2.0 * self.focal_length)),
+                "aspectRatio": self.width / self.height, "znear": 0.01}
 
 
 @dataclass(frozen=True)
@@ -168,7 +194,8 @@ def _continuous_quaternions(quats: np.ndarray) -> np.ndarray:
 
 
 def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
-              track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None) -> bytes:
+              track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None,
+              view: PhotoView | None = None) -> bytes:
     """The ``.glb`` of a face: base ``v̄ + S·s``, the animation units as morph targets, weights ``a``
     (Eq. 1), the head pose as node transform, and a track's keyframes (module docstring).
 
@@ -185,6 +212,9 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
         Keyframes of a track (one animation).
     extras : mapping, optional
         JSON-able values added to ``asset.extras.candidefit``.
+    view : PhotoView, optional
+        The photo's camera, written as a second node ``photo camera`` at the origin (looking
+        down −z, as the head pose sees the face).
 
     Returns
     -------
@@ -218,9 +248,13 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
     info = {"model_fingerprint": model.fingerprint, "shape": [float(v) for v in s],
             "shape_unit_names": list(model.shape_unit_names), "animation_unit_ids": list(model.animation_unit_ids),
             **dict(extras or {})}
+    nodes, cameras = [node], []
+    if view is not None:
+        cameras.append(lib.Camera(name="photo", type="perspective", perspective=lib.Perspective(**view.perspective())))
+        nodes.append(lib.Node(name="photo camera", camera=0))
     gltf = lib.GLTF2(asset=lib.Asset(version="2.0", generator="candidefit", extras={"candidefit": info}),
-                     scene=0, scenes=[lib.Scene(nodes=[0])], nodes=[node], meshes=[mesh],
-                     accessors=blob.accessors, bufferViews=blob.views, animations=animations,
+                     scene=0, scenes=[lib.Scene(nodes=list(range(len(nodes))))], nodes=nodes, meshes=[mesh],
+                     cameras=cameras, accessors=blob.accessors, bufferViews=blob.views, animations=animations,
                      buffers=[lib.Buffer(byteLength=len(blob.data))])
     gltf.set_binary_blob(bytes(blob.data))
     return b"".join(gltf.save_to_bytes())
@@ -394,6 +428,8 @@ class GlbContent:
     n_animations : int
     extras : dict
         ``asset.extras.candidefit``.
+    camera : dict or None
+        The ``perspective`` of the photo camera (``yfov``, ``aspectRatio``, ``znear``), if any.
     """
 
     base: np.ndarray
@@ -411,6 +447,7 @@ class GlbContent:
     frame_translations: np.ndarray | None = None
     n_animations: int = 0
     extras: dict = field(default_factory=dict)
+    camera: dict | None = None
 
     def vertices(self, weights: Any = None) -> np.ndarray:
         """Model-coordinate vertices ``base + Σ_k w_k target_k`` (Eq. 1; default: :attr:`weights`)."""
@@ -490,6 +527,8 @@ def read_glb(source: str | Path | bytes) -> GlbContent:
             translation=None if node.translation is None else np.asarray(node.translation, dtype=float),
             scale=None if node.scale is None else np.asarray(node.scale, dtype=float),
             n_animations=len(gltf.animations or []),
+            camera=(None if not gltf.cameras else
+                    {k: getattr(gltf.cameras[0].perspective, k) for k in ("yfov", "aspectRatio", "znear")}),
             extras=dict((gltf.asset.extras or {}).get("candidefit", {})))
         if gltf.animations:
             anim = gltf.animations[0]
