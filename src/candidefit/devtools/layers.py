@@ -3,7 +3,7 @@
 The subpackages are layers; each may import only the layers before it, or modules of its own
 layer (sideways)::
 
-    errors, _version, util  <  model  <  geometry  <  io  <  fit  <  photo  <  view  <  evaluation  <  cli
+    errors, _version, util  <  model  <  geometry  <  io  <  fit  <  photo  <  view  <  evaluation  <  batch  <  cli
 
 The top-level ``candidefit/__init__.py`` may import anything but ``cli``; nothing imports
 ``cli`` (only ``cli`` itself and the ``python -m candidefit`` entry point, ``candidefit/__main__.py``)
@@ -37,6 +37,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("photo",),
     ("view",),
     ("evaluation",),
+    ("batch",),
     ("cli",),
 )
 
@@ -150,7 +151,7 @@ def imports_of(source: str, importer: str, is_package: bool = False,
 
 
 def _rank(module: str, file: Path, package_dir: Path) -> int:
-    """Rank of an importing module: its layer's; the top-level package sits above ``evaluation``
+    """Rank of an importing module: its layer's; the top-level package sits above ``batch``
     and below ``cli``; ``candidefit/__main__.py`` (``python -m candidefit``) belongs to ``cli``."""
     layer = layer_of(module)
     if layer is None:

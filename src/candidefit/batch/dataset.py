@@ -1,0 +1,154 @@
+"""The dataset on disk: Parquet partitions ``OUT/input=SLUG/part-CCCCC.parquet`` (Hive style: the
+``input`` column comes from the folder name), and ``OUT/_manifest.json``.
+
+Exactly once: a partition is written to a temporary file beside it and renamed into place
+(:func:`candidefit.util.atomic.atomic_path`), so it exists whole or not at all; what is done is
+what is on disk (a partition exists = its unit is done), never a log that could disagree with
+it. The manifest holds the options' fingerprint (a folder of other options is refused), the
+plan's units and their item counts; it is rewritten atomically at the start of every run.
+Files and folders starting with ``_`` or ``.`` are skipped by pyarrow, DuckDB and Dask.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from candidefit.batch.units import WorkUnit
+from candidefit.errors import InputError
+from candidefit.util.atomic import atomic_path, atomic_write_text, remove_stale_temp_files
+
+__all__ = ["MANIFEST", "Manifest", "load_manifest", "write_manifest", "done_keys", "failed_keys",
+           "write_partition", "remove_dataset", "read", "remove_stale"]
+
+MANIFEST = "_manifest.json"
+_FORMAT = "candidefit-batch/1"
+
+
+class Manifest(dict):
+    """The manifest's JSON object: ``format``, ``fingerprint``, ``settings``, ``units``
+    (``key``, ``source``, ``kind``, ``items``, in plan order), ``version``."""
+
+
+def load_manifest(out: Path) -> Manifest | None:
+    """The manifest of ``out``, None if there is none.
+
+    Raises
+    ------
+    InputError
+        A manifest that is not one of a candidefit batch.
+    """
+    path = Path(out) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read the batch manifest: {exc}", path) from None
+    if not isinstance(data, dict) or data.get("format") != _FORMAT:
+        raise InputError(f"not a candidefit batch manifest (format {_FORMAT!r} expected)", path)
+    return Manifest(data)
+
+
+def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
+                   previous: Manifest | None) -> Manifest:
+    """Write the manifest of ``units`` (those of ``previous`` that this plan lacks are kept:
+    their partitions stay part of the dataset)."""
+    from candidefit._version import __version__
+
+    entries = [{"key": u.key, "source": u.source, "kind": u.kind, "items": u.n_items} for u in units]
+    keys = {e["key"] for e in entries}
+    if previous is not None:
+        entries += [e for e in previous.get("units", []) if e.get("key") not in keys]
+    m = Manifest(format=_FORMAT, fingerprint=fingerprint, settings=settings, units=entries, version=__version__)
+    atomic_write_text(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
+    return m
+
+
+def _partitions(out: Path) -> list[Path]:
+    return sorted(Path(out).glob("input=*/part-*.parquet"))
+
+
+def done_keys(out: Path) -> set[str]:
+    """The partitions on disk (relative keys ``input=SLUG/part-CCCCC.parquet``)."""
+    return {p.relative_to(out).as_posix() for p in _partitions(out)}
+
+
+def failed_keys(out: Path, keys: Iterable[str]) -> set[str]:
+    """Of ``keys``, the partitions holding a row with an error."""
+    import pyarrow.parquet as pq
+
+    bad = set()
+    for key in keys:
+        errors = pq.read_table(Path(out) / key, columns=["error"]).column("error")
+        if errors.null_count < len(errors):
+            bad.add(key)
+    return bad
+
+
+def write_partition(out: Path, key: str, data: bytes) -> Path:
+    """Write one partition's Parquet bytes atomically (temporary file, then rename)."""
+    path = Path(out) / key
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return path
+
+
+def remove_stale(out: Path) -> None:
+    """Remove the temporary files of killed runs (their processes ended) in ``out`` and its partitions."""
+    remove_stale_temp_files(out)
+    for d in Path(out).glob("input=*"):
+        remove_stale_temp_files(d)
+
+
+def remove_dataset(out: Path) -> None:
+    """Remove a batch's partitions, overlays and manifest from ``out`` (nothing else)."""
+    for d in Path(out).glob("input=*"):
+        shutil.rmtree(d)
+    shutil.rmtree(Path(out) / "_overlays", ignore_errors=True)
+    (Path(out) / MANIFEST).unlink(missing_ok=True)
+
+
+def read(out) -> Any:
+    """The dataset of a batch as one pandas DataFrame, in plan order.
+
+    One row per face (per frame for a video; a failed face, photo or video is a row with
+    ``error``); the columns of :func:`candidefit.batch.work.columns` and ``input``, the partition.
+    The rows are ordered by the manifest's units, then ``row``.
+
+    Parameters
+    ----------
+    out : str or Path
+        The batch's output folder.
+
+    Returns
+    -------
+    pandas.DataFrame
+
+    Raises
+    ------
+    InputError
+        ``out`` holds no batch (no manifest).
+    """
+    import pandas as pd
+    import pyarrow.dataset as ds
+
+    out = Path(out)
+    manifest = load_manifest(out)
+    if manifest is None:
+        raise InputError(f"no batch dataset here (no {MANIFEST})", out, param="out")
+    order = {e["key"]: k for k, e in enumerate(manifest["units"])}
+    files = [str(p) for p in _partitions(out) if p.relative_to(out).as_posix() in order]
+    if not files:
+        return pd.DataFrame()
+    dataset = ds.dataset(files, format="parquet", partitioning="hive", partition_base_dir=str(out))
+    df = dataset.to_table().to_pandas()
+    df["input"] = df["input"].astype(str)
+    unit = [order[f"input={i}/part-{c:05d}.parquet"] for i, c in zip(df["input"], df["chunk"], strict=True)]
+    df.insert(0, "_unit", unit)
+    df = df.sort_values(["_unit", "row"], kind="stable").drop(columns="_unit").reset_index(drop=True)
+    return df

@@ -1,0 +1,152 @@
+"""The plan of a batch: its inputs expanded into work units (:mod:`candidefit.batch.units`).
+
+- a ``.csv`` file is a MUCT-style landmark table (:func:`candidefit.evaluation.muct_data.read_muct`),
+  cut into chunks of ``chunk_size`` rows;
+- a ``.pts`` or ``.json`` file is one face's landmarks, with the photo of the same stem beside
+  it (or the given image size);
+- a video file (:data:`VIDEO_SUFFIXES`) is one unit (every ``every``-th frame);
+- a photo (:data:`IMAGE_SUFFIXES`) is one unit; a folder is searched recursively for photos and
+  videos (by extension, in sorted order), its photos cut into chunks.
+
+An input that cannot be planned (missing, a table that cannot be read) is a
+:class:`~candidefit.batch.units.FailedInput` unit: one error row, the run goes on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoChunk, VideoFile, WorkUnit, frames_of
+from candidefit.batch.work import BatchConfig
+from candidefit.errors import InputError
+
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units",
+           "PHOTOS_PER_CHUNK"]
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+LANDMARK_SUFFIXES = (".pts", ".json")
+#: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
+#: the Dask overhead per task, a few ms, negligible).
+PHOTOS_PER_CHUNK = 8
+
+
+def input_slug(source: str) -> str:
+    """The partition name of an input: its file name (ASCII letters, digits, ``._-``; 60 at most)
+    and 8 hex digits of the SHA-1 of its absolute path (two inputs of one name differ)."""
+    absolute = os.fsencode(os.path.abspath(source))
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(source).name or "input")[:60].lstrip("._") or "input"
+    return f"{name}-{hashlib.sha1(absolute).hexdigest()[:8]}"
+
+
+def _folder_files(folder: Path) -> tuple[list[str], list[str]]:
+    """The photos and the videos under ``folder`` (recursive, sorted, hidden ones skipped)."""
+    photos, videos = [], []
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for name in sorted(files):
+            if name.startswith("."):
+                continue
+            suffix = os.path.splitext(name)[1].lower()
+            if suffix in IMAGE_SUFFIXES:
+                photos.append(os.path.join(root, name))
+            elif suffix in VIDEO_SUFFIXES:
+                videos.append(os.path.join(root, name))
+    return photos, videos
+
+
+def _photo_beside(path: Path) -> str | None:
+    for suffix in IMAGE_SUFFIXES:
+        for s in (suffix, suffix.upper()):
+            p = path.with_suffix(s)
+            if p.is_file():
+                return str(p)
+    return None
+
+
+def _muct_units(source: str, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
+    import numpy as np
+
+    from candidefit.evaluation.muct_data import read_muct
+
+    data = read_muct(source, warn=warn)
+    slug, n = input_slug(source), config.chunk_size
+    out: list[WorkUnit] = []
+    for c, k in enumerate(range(0, len(data.faces), n)):
+        faces = data.faces[k:k + n]
+        out.append(MuctChunk(slug, source, c, names=tuple(f.name for f in faces), lines=tuple(f.line for f in faces),
+                             landmarks=np.stack([f.landmarks for f in faces]), image_size=faces[0].image_size))
+    return out
+
+
+def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
+    """The units of one input argument."""
+    path = Path(source)
+    slug = input_slug(source)
+    suffix = path.suffix.lower()
+    if path.is_dir():
+        photos, videos = _folder_files(path)
+        if not photos and not videos:
+            raise InputError("no photo or video in the folder (or below it)", source)
+        n = PHOTOS_PER_CHUNK
+        units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]))
+                                 for c, k in enumerate(range(0, len(photos), n))]
+        for v in videos:
+            units.append(VideoFile(input_slug(v), v, 0, every=config.every, frames=frames_of(Path(v))))
+        return units
+    if not path.exists():
+        raise InputError("no such file or folder", source)
+    if suffix == ".csv":
+        return _muct_units(source, config, warn)
+    if suffix in LANDMARK_SUFFIXES:
+        return [LandmarkFile(slug, source, 0, image=_photo_beside(path), image_size=config.image_size,
+                             scheme=config.scheme)]
+    if suffix in VIDEO_SUFFIXES:
+        return [VideoFile(slug, source, 0, every=config.every, frames=frames_of(path))]
+    if suffix in IMAGE_SUFFIXES:
+        return [PhotoChunk(slug, source, 0, files=(source,))]
+    raise InputError("not a photo, video, landmark file (.pts, .json) or MUCT table (.csv) by its extension "
+                     f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
+
+
+def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
+    """Every unit of ``inputs``, in input order.
+
+    Parameters
+    ----------
+    inputs : iterable of str or Path
+    config : BatchConfig
+    warn : callable(str)
+        Receives one line per problem found while planning (a skipped table row, an input that
+        cannot be read; such an input becomes a :class:`FailedInput` unit).
+
+    Returns
+    -------
+    list of WorkUnit
+        Each partition once (an input given twice is planned once).
+
+    Raises
+    ------
+    InputError
+        No input given.
+    """
+    sources = [os.fspath(p) for p in inputs]
+    if not sources:
+        raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")
+    units: list[WorkUnit] = []
+    seen: set[str] = set()
+    for source in sources:
+        try:
+            planned = _one_input(source, config, warn)
+        except InputError as exc:
+            warn(str(exc))
+            planned = [FailedInput(input_slug(source), source, 0, message=str(exc))]
+        for u in planned:
+            if u.key not in seen:
+                seen.add(u.key)
+                units.append(u)
+    return units

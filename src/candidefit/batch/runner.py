@@ -1,0 +1,384 @@
+"""Run a batch on Dask: :func:`run` plans the units, skips those on disk, sends the rest to a
+``dask.distributed`` cluster (a scheduler's address, or a local cluster it starts and stops) and
+writes each unit's partition as it comes back.
+
+The workers fit (:func:`candidefit.batch.work.run_unit`) and return the partition's bytes; the
+client writes them (so the dataset folder need only be reachable from the client; the inputs
+must be readable by the workers). A local cluster is always shut down, on success, error and
+Ctrl-C alike.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from candidefit.batch import dataset
+from candidefit.batch.plan import plan_units
+from candidefit.batch.work import PLUGIN_NAME, BatchConfig, DetectorSpec, WorkerState, run_unit
+from candidefit.errors import InputError
+from candidefit.fit.options import FitOptions, merge_options
+
+__all__ = ["BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
+
+#: Seconds to wait for a scheduler given by address before giving up.
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+def _worker_plugin_base() -> type:
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    return WorkerPlugin
+
+
+try:  # the plugin must be a WorkerPlugin for Client.register_plugin (Dask is an optional extra)
+    _PluginBase: type = _worker_plugin_base()
+except ImportError:  # pragma: no cover - without the 'batch' extra run() refuses before any use
+    _PluginBase = object
+
+
+class BatchPlugin(_PluginBase):  # type: ignore[misc, valid-type]
+    """The Dask worker plugin that gives each worker its :class:`WorkerState` (``setup`` runs once
+    per worker, also on workers that join later).
+
+    Parameters
+    ----------
+    model : CandideModel
+        Sent to the workers (they need no model file).
+    """
+
+    name = PLUGIN_NAME
+
+    def __init__(self, model):
+        self.model = model
+        self.state: WorkerState | None = None
+
+    def setup(self, worker) -> None:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)  # the fits' matrices are small: one BLAS thread per worker process
+        self.state = WorkerState(self.model)
+
+    def teardown(self, worker) -> None:
+        self.state = None
+
+
+@dataclass
+class BatchSummary:
+    """What a batch run did, and what the dataset holds.
+
+    Attributes
+    ----------
+    output : str
+        The dataset folder.
+    units : int
+        Units of the plan.
+    units_run : int
+        Units fitted by this run (the others were on disk already).
+    faces : int
+        Rows of the dataset with a fitted face.
+    failures : int
+        Rows with an error (a face, photo, frame or input that failed).
+    failed : list of str
+        The first failures, ``SOURCE [ITEM]: message`` (at most :data:`MAX_LISTED`).
+    faces_run : int
+        Faces fitted by this run.
+    seconds : float
+        Wall time of this run, cluster start-up included.
+    faces_per_s : float
+        ``faces_run / seconds``.
+    workers : int
+    scheduler : str
+    dashboard : str or None
+        The dashboard's address (None: not available, bokeh is not installed).
+    memory_per_worker_mb : list of float
+        Resident memory of each worker process at the end (MB).
+    """
+
+    output: str
+    units: int = 0
+    units_run: int = 0
+    faces: int = 0
+    failures: int = 0
+    failed: list[str] = field(default_factory=list)
+    faces_run: int = 0
+    seconds: float = 0.0
+    faces_per_s: float = 0.0
+    workers: int = 0
+    scheduler: str = ""
+    dashboard: str | None = None
+    memory_per_worker_mb: list[float] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+MAX_LISTED = 20
+
+
+def _have(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _require_dask() -> None:
+    if not (_have("distributed") and _have("pyarrow") and _have("pandas")):
+        raise InputError("the batch needs dask.distributed, pyarrow and pandas: pip install 'candidefit[batch]'")
+
+
+class _Cluster:
+    """A Dask client: connected to ``scheduler``, or to a local cluster of ``workers`` processes
+    (one thread each) that it owns and closes (``with`` block)."""
+
+    def __init__(self, scheduler: str | None, workers: int | None):
+        self.scheduler_arg, self.n_workers = scheduler, workers
+        self.cluster: Any = None
+        self.client: Any = None
+
+    def __enter__(self) -> _Cluster:
+        from distributed import Client
+
+        try:
+            if self.scheduler_arg:
+                try:
+                    self.client = Client(self.scheduler_arg, timeout=SCHEDULER_TIMEOUT_S)
+                except (OSError, TimeoutError, ValueError) as exc:
+                    raise InputError(f"cannot reach the Dask scheduler at {self.scheduler_arg}: "
+                                     f"{' '.join(str(exc).split()) or type(exc).__name__}", param="scheduler") from None
+            else:
+                from distributed import LocalCluster
+
+                n = self.n_workers or max(1, len(os.sched_getaffinity(0)))
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                            dashboard_address="127.0.0.1:0" if _have("bokeh") else None,
+                                            silence_logs=logging.ERROR, worker_dashboard_address=None)
+                self.client = Client(self.cluster)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    @property
+    def dashboard(self) -> str | None:
+        if not _have("bokeh"):
+            return None
+        try:
+            return self.client.dashboard_link
+        except Exception:  # noqa: BLE001 - a scheduler without a dashboard
+            return None
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except Exception:  # noqa: BLE001 - closing what may already be gone
+                pass
+        if self.cluster is not None:
+            try:
+                self.cluster.close()
+            except Exception:  # noqa: BLE001
+                pass
+        self.client = self.cluster = None
+
+
+def _memory_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 1e6
+
+
+def _count(out: Path, keys: Iterable[str]) -> tuple[int, int, list[str]]:
+    """Faces, error rows and the first error lines of the partitions ``keys``."""
+    import pyarrow.parquet as pq
+
+    faces = failures = 0
+    listed: list[str] = []
+    for key in keys:
+        t = pq.read_table(out / key, columns=["source", "item", "face", "error"]).to_pylist()
+        for r in t:
+            if r["error"] is not None:
+                failures += 1
+                if len(listed) < MAX_LISTED:
+                    item = f" [{r['item']}]" if r["item"] not in (None, r["source"]) else ""
+                    listed.append(f"{r['source']}{item}: {r['error']}")
+            elif r["face"] is not None and r["face"] >= 0:
+                faces += 1
+    return faces, failures, listed
+
+
+def _settings(config: BatchConfig) -> dict:
+    return config.fingerprint_fields()
+
+
+def _check_fingerprint(out: Path, previous: dataset.Manifest | None, fingerprint: str, settings: dict) -> None:
+    if previous is None or previous.get("fingerprint") == fingerprint:
+        return
+    old = previous.get("settings", {})
+    diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+    raise InputError(f"holds a batch made with other settings ({', '.join(diff) or 'fingerprint'} differ); "
+                     "use another output folder, the same settings, or restart", str(out), param="out")
+
+
+def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None, workers: int | None = None,
+        options: FitOptions | None = None, *, detector: DetectorSpec | None = None, all_faces: bool = False,
+        min_score: float | None = None, every: int = 1, image_size: tuple[int, int] | None = None,
+        scheme: str = "ibug68", chunk_size: int = 250, max_pixels: int = 40_000_000, overlays: bool = False,
+        resume: bool = True, retry_failed: bool = False, model=None,
+        progress: Callable[[int, int], None] | None = None, report: Callable[[str], None] | None = None,
+        warn: Callable[[str], None] | None = None, **fit_kwargs) -> BatchSummary:
+    """Fit every face of ``inputs`` on a Dask cluster into the Parquet dataset ``out``.
+
+    Parameters
+    ----------
+    inputs : sequence of str or Path
+        Photos, folders (recursive), videos, landmark files (``.pts``/``.json``, with the photo
+        of the same stem beside them or ``image_size``), MUCT-style landmark tables (``.csv``).
+    out : str or Path
+        The dataset folder (created).
+    scheduler : str, optional
+        A Dask scheduler's address (``tcp://host:8786``); default: a local cluster of
+        ``workers`` processes, started and shut down here.
+    workers : int, optional
+        Local worker processes (default: the CPUs this process may use).
+    options : FitOptions, optional
+        Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ...) override them.
+    detector : DetectorSpec, optional
+        The face detector of photos and video frames (default dlib's HOG detector).
+    all_faces, min_score
+        As for :func:`candidefit.photo.pipeline.fit_image`.
+    every : int
+        Every ``every``-th video frame (>= 1).
+    image_size : (int, int), optional
+        Of landmark files without a photo.
+    scheme : str
+        Scheme of landmark files.
+    chunk_size : int
+        MUCT rows per unit (>= 1).
+    max_pixels : int
+        Larger photos are refused.
+    overlays : bool
+        Also write each photo's overlay, JSON and meshes under ``out/_overlays/``.
+    resume : bool
+        Keep the partitions on disk and fit only the missing units (default); False removes the
+        dataset first (``--restart``).
+    retry_failed : bool
+        Also refit the units whose partition holds an error row.
+    model : CandideModel, optional
+    progress : callable(done, total), optional
+        Called with the items (faces, photos, frames) done so far and their total.
+    report : callable(str), optional
+        Receives one line each: the cluster and its dashboard address.
+    warn : callable(str), optional
+        Receives one line per problem found while planning (skipped table rows, unreadable
+        inputs); default :func:`warnings.warn`.
+
+    Returns
+    -------
+    BatchSummary
+
+    Raises
+    ------
+    InputError
+        A bad option, an output folder of other settings (``param='out'``), a scheduler that
+        cannot be reached (``param='scheduler'``), the batch extra not installed.
+    """
+    import warnings
+
+    from candidefit.model.lookup import load_model
+
+    t0 = time.perf_counter()
+    _require_dask()
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    for name, value in (("workers", workers), ("every", every), ("chunk_size", chunk_size)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    report = report if report is not None else (lambda _msg: None)
+    model = model if model is not None else load_model()
+    config = BatchConfig(options=merge_options(options, fit_kwargs), detector=detector or DetectorSpec(),
+                         all_faces=bool(all_faces), min_score=min_score, every=every,
+                         image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
+                         scheme=scheme, chunk_size=chunk_size, max_pixels=max_pixels, overlays=bool(overlays),
+                         out=str(out))
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("is not a folder", str(out), param="out")
+    out.mkdir(parents=True, exist_ok=True)
+    previous = dataset.load_manifest(out)
+    fingerprint, settings = config.fingerprint(), _settings(config)
+    if not resume:
+        dataset.remove_dataset(out)
+        previous = None
+    _check_fingerprint(out, previous, fingerprint, settings)
+    dataset.remove_stale(out)
+    units = plan_units(inputs, config, warn)
+    manifest = dataset.write_manifest(out, fingerprint, settings, units, previous)
+    on_disk = dataset.done_keys(out)
+    todo = [u for u in units if u.key not in on_disk]
+    if retry_failed:
+        again = dataset.failed_keys(out, [u.key for u in units if u.key in on_disk])
+        todo = [u for u in units if u.key not in on_disk or u.key in again]
+    total = sum(u.n_items for u in units)
+    done = total - sum(u.n_items for u in todo)
+    summary = BatchSummary(output=str(out), units=len(units), units_run=len(todo))
+    if progress is not None:
+        progress(done, total)
+    if todo:
+        done = _run_units(todo, config, model, out, scheduler, workers, summary, report, progress, done, total)
+    keys = [e["key"] for e in manifest["units"]]
+    summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
+    summary.faces_run = _count(out, [u.key for u in todo])[0]
+    summary.seconds = time.perf_counter() - t0
+    summary.faces_per_s = summary.faces_run / summary.seconds if summary.seconds > 0 else 0.0
+    return summary
+
+
+def _run_units(todo, config, model, out: Path, scheduler, workers, summary: BatchSummary, report, progress,
+               done: int, total: int) -> int:
+    """Send ``todo`` to the cluster and write each partition as it comes back; the items done."""
+    from distributed import as_completed
+
+    with _Cluster(scheduler, workers) as c:
+        client = c.client
+        info = client.scheduler_info()
+        summary.workers = len(info.get("workers", {}))
+        summary.scheduler = str(info.get("address", scheduler or ""))
+        summary.dashboard = c.dashboard
+        report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
+        report(f"dashboard: {summary.dashboard}" if summary.dashboard
+               else "dashboard: not available (pip install bokeh)")
+        client.register_plugin(BatchPlugin(model), name=PLUGIN_NAME)
+        futures = {client.submit(run_unit, u, config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
+                   for u in todo}
+        for fut in as_completed(list(futures)):
+            unit = futures[fut]
+            try:
+                data = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: recorded
+                data = _error_partition(unit, model, exc)
+            dataset.write_partition(out, unit.key, data)
+            done += unit.n_items
+            if progress is not None:
+                progress(done, total)
+        try:
+            summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
+        except Exception:  # noqa: BLE001 - a measurement, never a reason to fail
+            pass
+    return done
+
+
+def _error_partition(unit, model, exc: BaseException) -> bytes:
+    """The partition of a unit whose task failed (its error on one row)."""
+    from candidefit.batch.units import FailedInput, error_message
+
+    failed = FailedInput(unit.input, unit.source, unit.chunk, message=error_message(exc))
+    return run_unit(failed, BatchConfig(), model)

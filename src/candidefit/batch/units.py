@@ -1,0 +1,318 @@
+"""The work units of a batch: chunks of MUCT table rows, chunks of photos, one landmark file,
+one video; and what one unit's fit gives (its rows).
+
+Every unit is one partition of the dataset (``input=SLUG/part-CCCCC.parquet``) and knows how to
+fit itself on a worker (:meth:`WorkUnit.rows`) through the library: MUCT rows through the
+:class:`~candidefit.fit.fitter.Fitter` of their per-face sub-scheme, photos and landmark files
+through :func:`candidefit.photo.pipeline.fit_image`, videos through
+:func:`candidefit.photo.imaging.iter_video_frames` and ``fit_image`` per frame. A problem with
+one face, photo or video is a row with its ``error`` message, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from candidefit.errors import CandidefitError, InputError
+
+__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "FailedInput",
+           "FACE_COLUMNS", "error_message"]
+
+#: The columns of a row, before the shape and animation parameters (``shape:ID``,
+#: ``animation:ID``) and :data:`TAIL_COLUMNS`.
+FACE_COLUMNS = ("chunk", "row", "source", "item", "line", "frame", "time_s", "face", "n_detected",
+                "box_x0", "box_y0", "box_x1", "box_y1", "score",
+                "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal")
+#: The columns after the parameters.
+TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converged", "method", "warnings",
+                "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "error")
+
+
+def error_message(exc: BaseException) -> str:
+    """One line for a failed face or input: a candidefit error's message, else the type and message
+    (an unexpected exception, a bug: ``internal error (Type): message``)."""
+    text = str(exc) if isinstance(exc, CandidefitError) else f"internal error ({type(exc).__name__}): {exc}"
+    return " ".join(text.split())
+
+
+def _float(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+def face_row(model, base: dict[str, Any], result=None, box=None, score=None, timing=None,
+             error: str | None = None) -> dict[str, Any]:
+    """One row: ``base`` (chunk, row, source, item, ...), the fit's pose, parameters and measures
+    (NaN/None without a result), stage timing and the error message.
+
+    Parameters
+    ----------
+    model : CandideModel
+        For the parameter names (``shape:ID``, ``animation:ID``, by short id).
+    base : dict
+        The row's place: ``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
+        ``face``, ``n_detected``.
+    result : FitResult, optional
+    box : 4 floats, optional
+    score : float, optional
+    timing : dict, optional
+        Seconds: ``read``, ``detection``, ``landmarks``, ``fit``.
+    error : str, optional
+
+    Returns
+    -------
+    dict
+    """
+    row: dict[str, Any] = {"line": None, "frame": 0, "time_s": math.nan, "face": -1, "n_detected": None,
+                           "item": None, **base}
+    timing = timing or {}
+    box = box if box is not None else (math.nan,) * 4
+    row.update(box_x0=_float(box[0]), box_y0=_float(box[1]), box_x1=_float(box[2]), box_y1=_float(box[3]),
+               score=_float(score), error=error,
+               t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
+               t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")))
+    shape_ids, anim_ids = model.shape_unit_ids, model.animation_unit_ids
+    if result is None:
+        row.update(dict.fromkeys(("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
+                                  "e_flipw", "mse_px2", "reprojection_rmse_px"), math.nan))
+        row.update(e_flip=None, converged=None, method=None, warnings=None)
+        row.update({f"shape:{n}": math.nan for n in shape_ids})
+        row.update({f"animation:{n}": math.nan for n in anim_ids})
+        return row
+    pose = result.pose_dict() or {}
+    t = [float(v) for v in np.asarray(pose.get("translation", [math.nan] * 3), dtype=float).ravel()]
+    row.update(yaw_deg=_float(pose.get("yaw")), pitch_deg=_float(pose.get("pitch")),
+               roll_deg=_float(pose.get("roll")), tx=t[0], ty=t[1], tz=t[2],
+               scale_or_focal=_float(pose.get("scale", pose.get("focal_length"))),
+               e_flip=int(result.e_flip), e_flipw=float(result.e_flipw), mse_px2=float(result.mse_px2),
+               reprojection_rmse_px=float(result.reprojection_rmse_px), converged=bool(result.converged),
+               method=result.method, warnings="; ".join(result.warning_codes) or None)
+    row.update({f"shape:{n}": float(v) for n, v in zip(shape_ids, result.shape, strict=True)})
+    row.update({f"animation:{n}": float(v) for n, v in zip(anim_ids, result.animation, strict=True)})
+    return row
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """One partition's worth of work.
+
+    Attributes
+    ----------
+    input : str
+        The partition's ``input`` value (:func:`candidefit.batch.plan.input_slug` of the input).
+    source : str
+        The input as given (file or folder).
+    chunk : int
+        The unit's number within its input.
+    """
+
+    input: str
+    source: str
+    chunk: int
+
+    @property
+    def key(self) -> str:
+        """The partition file, relative to the dataset folder."""
+        return f"input={self.input}/part-{self.chunk:05d}.parquet"
+
+    @property
+    def n_items(self) -> int:
+        """Items (faces, photos, frames) this unit stands for in the progress bar."""
+        return 1
+
+    @property
+    def kind(self) -> str:
+        return type(self).__name__
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        """Fit the unit; one row per face (failures are rows with ``error``).
+
+        Parameters
+        ----------
+        state : candidefit.batch.work.WorkerState
+            The worker's model, Fitters and detector.
+        config : candidefit.batch.work.BatchConfig
+
+        Returns
+        -------
+        list of dict
+        """
+        raise NotImplementedError
+
+    def _base(self, row: int, **kw) -> dict[str, Any]:
+        return {"chunk": self.chunk, "row": row, "source": self.source, **kw}
+
+
+@dataclass(frozen=True)
+class FailedInput(WorkUnit):
+    """An input that could not even be planned (missing file, unreadable table): one error row."""
+
+    message: str = ""
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        return [face_row(state.model, self._base(0), error=self.message)]
+
+
+@dataclass(frozen=True)
+class MuctChunk(WorkUnit):
+    """Consecutive faces of a MUCT-style landmark table (:mod:`candidefit.evaluation.muct_data`),
+    each fitted with the pairs of its available points (a per-face sub-scheme of ``muct68``)."""
+
+    names: tuple[str, ...] = ()
+    lines: tuple[int, ...] = ()
+    landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 68, 2)), compare=False)
+    image_size: tuple[int, int] = (480, 640)
+
+    @property
+    def n_items(self) -> int:
+        return len(self.names)
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        from candidefit.fit.schemes import muct68
+
+        scheme = muct68()
+        out = []
+        for k, (name, line, lm) in enumerate(zip(self.names, self.lines, self.landmarks, strict=True)):
+            base = self._base(k, item=name, line=int(line), n_detected=None)
+            t = time.perf_counter()
+            try:
+                available = np.all(np.isfinite(lm), axis=1)
+                fitter = state.fitters.get(scheme.restricted(available), config.options)
+                res = fitter.fit(lm, image_size=self.image_size)
+                fin = np.all(np.isfinite(lm), axis=1)
+                box = (*np.min(lm[fin], axis=0), *np.max(lm[fin], axis=0))
+                out.append(face_row(state.model, {**base, "face": 0}, res, box=box,
+                                    timing={"fit": time.perf_counter() - t}))
+            except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on
+                out.append(face_row(state.model, base, error=error_message(exc),
+                                    timing={"fit": time.perf_counter() - t}))
+        return out
+
+
+def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str, frame: int = 0,
+                time_s: float = math.nan, no_face_error: bool = True) -> list[dict[str, Any]]:
+    """The rows of one fitted image (:class:`candidefit.photo.pipeline.ImageFit`): one per face,
+    or one row without a face (``error`` "no face found" unless ``no_face_error`` is False)."""
+    model = state.model
+    if not fit.faces:
+        low = "" if fit.n_detected == 0 else f" scoring at least min_score ({fit.n_detected} below it)"
+        base = unit._base(k0, item=item, frame=frame, time_s=time_s, n_detected=fit.n_detected)
+        return [face_row(model, base, timing=fit.timing, error=f"no face found{low}" if no_face_error else None)]
+    rows = []
+    for j, face in enumerate(fit.faces):
+        base = unit._base(k0 + j, item=item, frame=frame, time_s=time_s, face=j, n_detected=fit.n_detected)
+        timing = {"read": fit.timing.get("read"), **face.timing}
+        error = None if face.result.finite else "the fit is not finite (NaN or inf)"
+        rows.append(face_row(model, base, face.result, box=face.box, score=face.confidence, timing=timing,
+                             error=error))
+    return rows
+
+
+@dataclass(frozen=True)
+class PhotoChunk(WorkUnit):
+    """Photos (files of a folder, or one file), each detected and fitted (:func:`fit_image`)."""
+
+    files: tuple[str, ...] = ()
+
+    @property
+    def n_items(self) -> int:
+        return len(self.files)
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        from candidefit.photo.pipeline import fit_image
+
+        out: list[dict[str, Any]] = []
+        for path in self.files:
+            try:
+                fit = fit_image(path, state.detector(config), all_faces=config.all_faces, model=state.model,
+                                options=config.options, min_score=config.min_score,
+                                max_pixels=config.max_pixels, fitters=state.fitters)
+                out += _image_rows(self, state, config, len(out), fit, path)
+                if config.overlays and fit.faces:
+                    state.write_overlay(fit, config, self, path)
+            except Exception as exc:  # noqa: BLE001 - recorded against this photo; the others go on
+                out.append(face_row(state.model, self._base(len(out), item=path), error=error_message(exc)))
+        return out
+
+
+@dataclass(frozen=True)
+class LandmarkFile(WorkUnit):
+    """One face's landmark file (``.pts``, ``.json``) with its photo (same stem beside it) or the
+    given image size; fitted with :func:`fit_image` (no detection)."""
+
+    image: str | None = None
+    image_size: tuple[int, int] | None = None
+    scheme: str = "ibug68"
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        from candidefit.photo.pipeline import fit_image
+
+        try:
+            if self.image is None and self.image_size is None:
+                raise InputError("no photo of the same name beside the landmark file, and no image_size given",
+                                 self.source, param="image_size")
+            fit = fit_image(self.image, landmarks=self.source, scheme=self.scheme, model=state.model,
+                            options=config.options, image_size=self.image_size, max_pixels=config.max_pixels,
+                            fitters=state.fitters)
+            rows = _image_rows(self, state, config, 0, fit, self.image or self.source)
+            if config.overlays and fit.faces and self.image is not None:
+                state.write_overlay(fit, config, self, self.source)
+            return rows
+        except Exception as exc:  # noqa: BLE001 - recorded against this input
+            return [face_row(state.model, self._base(0, item=self.image), error=error_message(exc))]
+
+
+@dataclass(frozen=True)
+class VideoFile(WorkUnit):
+    """Every ``every``-th frame of a video, each detected and fitted on its own (no tracking:
+    the rows do not depend on how the work is split); a frame without a face is a row with
+    ``face`` -1 and no error."""
+
+    every: int = 1
+    frames: int = 1
+
+    @property
+    def n_items(self) -> int:
+        return max(1, -(-self.frames // self.every))
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        from candidefit.photo.imaging import iter_video_frames
+        from candidefit.photo.pipeline import fit_image
+
+        out: list[dict[str, Any]] = []
+        try:
+            frames = iter_video_frames(self.source)
+        except Exception as exc:  # noqa: BLE001 - a missing or corrupt video: one error row
+            return [face_row(state.model, self._base(0), error=error_message(exc))]
+        try:
+            for index, time_s, frame in frames:
+                if index % self.every:
+                    continue
+                t = time.perf_counter()
+                try:
+                    fit = fit_image(frame, state.detector(config), all_faces=config.all_faces, model=state.model,
+                                    options=config.options, min_score=config.min_score, fitters=state.fitters)
+                    fit.timing["read"] = 0.0
+                    out += _image_rows(self, state, config, len(out), fit, None, index, time_s, False)
+                except Exception as exc:  # noqa: BLE001 - recorded against this frame
+                    out.append(face_row(state.model, self._base(len(out), frame=index, time_s=time_s),
+                                        timing={"fit": time.perf_counter() - t}, error=error_message(exc)))
+        finally:
+            frames.close()
+        return out
+
+
+def frames_of(path: Path) -> int:
+    """The frame count a video's container declares (1 if unknown)."""
+    from candidefit.photo.imaging import iter_video_frames
+
+    frames = iter_video_frames(path)
+    try:
+        return max(1, int(frames.frame_count or 1))
+    finally:
+        frames.close()

@@ -1,0 +1,191 @@
+"""What runs on a Dask worker: the batch's settings (:class:`BatchConfig`), the worker's state
+(:class:`WorkerState`: the model, one :class:`~candidefit.fit.fitter.Fitters`, the detector made
+at its first use) installed by a worker plugin (:class:`candidefit.batch.runner.BatchPlugin`), and the task
+:func:`run_unit` (a unit's rows as an Arrow table, serialised).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from candidefit.batch.units import FACE_COLUMNS, TAIL_COLUMNS, WorkUnit, error_message, face_row
+from candidefit.fit.options import FitOptions
+
+__all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "columns", "arrow_schema",
+           "PLUGIN_NAME"]
+
+PLUGIN_NAME = "candidefit-batch"
+
+
+@dataclass(frozen=True)
+class DetectorSpec:
+    """How a worker makes its face detector (dlib's HOG or CNN detector and shape predictor).
+
+    Attributes
+    ----------
+    upsample : int, optional
+        dlib upsampling 0-4 (None: automatic).
+    cnn : bool
+        dlib's CNN face detector.
+    """
+
+    upsample: int | None = None
+    cnn: bool = False
+
+    def make(self):
+        """A new :class:`candidefit.photo.detect.DlibDetector`."""
+        from candidefit.photo.detect import DlibDetector
+
+        return DlibDetector(upsample=self.upsample, cnn=self.cnn)
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    """The settings of a batch that change its rows (their fingerprint guards a dataset).
+
+    Attributes
+    ----------
+    options : FitOptions
+    detector : DetectorSpec
+    all_faces : bool
+        Every detected face scoring at least ``min_score`` (default: the pick of
+        :func:`candidefit.photo.detect.select_faces`).
+    min_score : float, optional
+    every : int
+        Every ``every``-th video frame.
+    image_size : (int, int), optional
+        Of landmark files without a photo beside them.
+    scheme : str
+        Of landmark files.
+    chunk_size : int
+        MUCT rows per unit (photos per unit: ``max(1, chunk_size // 32)``).
+    max_pixels : int
+        Larger photos are refused (:func:`candidefit.photo.imaging.read_image`).
+    overlays : bool
+        Write overlays and meshes beside the dataset (``_overlays/INPUT/``).
+    out : str
+        The dataset folder (for the overlays).
+    """
+
+    options: FitOptions = FitOptions()
+    detector: DetectorSpec = DetectorSpec()
+    all_faces: bool = False
+    min_score: float | None = None
+    every: int = 1
+    image_size: tuple[int, int] | None = None
+    scheme: str = "ibug68"
+    chunk_size: int = 250
+    max_pixels: int = 40_000_000
+    overlays: bool = False
+    out: str = "."
+
+    def fingerprint_fields(self) -> dict[str, Any]:
+        """The settings that shape the rows, as JSON values (not ``out``, ``overlays``)."""
+        d = dataclasses.asdict(self)
+        d.pop("out")
+        d.pop("overlays")
+        return json.loads(json.dumps(d, default=list))
+
+    def fingerprint(self) -> str:
+        """SHA-256 (hex, 16 digits) of :meth:`fingerprint_fields`."""
+        text = json.dumps(self.fingerprint_fields(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class WorkerState:
+    """A worker's model, Fitters (one precomputed setup per scheme and options) and detector.
+
+    Parameters
+    ----------
+    model : CandideModel
+    """
+
+    def __init__(self, model):
+        from candidefit.fit.fitter import Fitters
+
+        self.model = model
+        self.fitters = Fitters(model)
+        self._detectors: dict[DetectorSpec, Any] = {}
+
+    def detector(self, config: BatchConfig):
+        """The detector of ``config`` (made at its first use on this worker: dlib loads its model once)."""
+        spec = config.detector
+        if spec not in self._detectors:
+            self._detectors[spec] = spec.make()
+        return self._detectors[spec]
+
+    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, path: str) -> None:
+        """The overlay, JSON and meshes of a photo in ``OUT/_overlays/INPUT/``
+        (:func:`candidefit.photo.pipeline.write_outputs`)."""
+        from candidefit.photo.pipeline import output_name, write_outputs
+
+        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=output_name(Path(path).stem)[0],
+                      model=self.model)
+
+
+def _state(model) -> WorkerState:
+    """This worker's state (the plugin's), or a new one outside a Dask worker."""
+    try:
+        from distributed import get_worker
+
+        plugin = get_worker().plugins.get(PLUGIN_NAME)
+    except (ImportError, ValueError):  # not on a worker
+        plugin = None
+    state = getattr(plugin, "state", None)
+    return state if state is not None else WorkerState(model)
+
+
+def columns(model) -> list[str]:
+    """The dataset's columns, in order (without the ``input`` partition column)."""
+    return (list(FACE_COLUMNS) + [f"shape:{n}" for n in model.shape_unit_ids]
+            + [f"animation:{n}" for n in model.animation_unit_ids] + list(TAIL_COLUMNS))
+
+
+def arrow_schema(model):
+    """The Arrow schema of every partition (the same types whatever a partition holds)."""
+    import pyarrow as pa
+
+    types = {"chunk": pa.int32(), "row": pa.int32(), "source": pa.string(), "item": pa.string(),
+             "line": pa.int64(), "frame": pa.int64(), "face": pa.int32(), "n_detected": pa.int32(),
+             "e_flip": pa.int32(), "converged": pa.bool_(), "method": pa.string(), "warnings": pa.string(),
+             "error": pa.string()}
+    return pa.schema([(c, types.get(c, pa.float64())) for c in columns(model)])
+
+
+def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
+    """The task of one unit on a worker: its rows as a Parquet file's bytes (the client writes it).
+
+    An exception escaping :meth:`WorkUnit.rows` (a bug) becomes one error row, so that the unit
+    is recorded as failed and the run goes on.
+
+    Parameters
+    ----------
+    unit : WorkUnit
+    config : BatchConfig
+    model : CandideModel, optional
+        Used outside a Dask worker (a worker uses its plugin's).
+
+    Returns
+    -------
+    bytes
+        A Parquet file (:func:`arrow_schema`).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    state = _state(model)
+    try:
+        rows = unit.rows(state, config)
+    except Exception as exc:  # noqa: BLE001 - the unit is recorded as failed
+        rows = [face_row(state.model, {"chunk": unit.chunk, "row": 0, "source": unit.source},
+                         error=error_message(exc))]
+    schema = arrow_schema(state.model)
+    table = pa.Table.from_pydict({c: [r.get(c) for r in rows] for c in schema.names}, schema=schema)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
