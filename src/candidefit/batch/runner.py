@@ -151,7 +151,7 @@ class _Cluster:
                 try:
                     self.client = Client(self.scheduler_arg, timeout=SCHEDULER_TIMEOUT_S)
                 except (OSError, TimeoutError, ValueError) as exc:
-                    raise InputError(f"cannot reach the Dask scheduler at {self.scheduler_arg}: "
+                    raise InputError(f"scheduler: cannot reach the Dask scheduler {self.scheduler_arg}: "
                                      f"{' '.join(str(exc).split()) or type(exc).__name__}", param="scheduler") from None
             else:
                 from distributed import LocalCluster
@@ -207,11 +207,18 @@ def _count(out: Path, keys: Iterable[str]) -> tuple[int, int, list[str]]:
             if r["error"] is not None:
                 failures += 1
                 if len(listed) < MAX_LISTED:
-                    item = f" [{r['item']}]" if r["item"] not in (None, r["source"]) else ""
-                    listed.append(f"{r['source']}{item}: {r['error']}")
+                    listed.append(_failure_line(r["source"], r["item"], r["error"]))
             elif r["face"] is not None and r["face"] >= 0:
                 faces += 1
     return faces, failures, listed
+
+
+def _failure_line(source: str, item: str | None, error: str) -> str:
+    """``SOURCE [ITEM]: error`` (the error as it is when it names its file already)."""
+    where = item if item is not None else source
+    if error.startswith(f"{where}:") or error.startswith(f"{source}:"):
+        return error
+    return f"{source} [{item}]: {error}" if item not in (None, source) else f"{source}: {error}"
 
 
 def _settings(config: BatchConfig) -> dict:
@@ -221,10 +228,22 @@ def _settings(config: BatchConfig) -> dict:
 def _check_fingerprint(out: Path, previous: dataset.Manifest | None, fingerprint: str, settings: dict) -> None:
     if previous is None or previous.get("fingerprint") == fingerprint:
         return
-    old = previous.get("settings", {})
-    diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-    raise InputError(f"holds a batch made with other settings ({', '.join(diff) or 'fingerprint'} differ); "
-                     "use another output folder, the same settings, or restart", str(out), param="out")
+    old, new = _flat(previous.get("settings", {})), _flat(settings)
+    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    shown = ", ".join(f"{k} {old.get(k)!r} there, {new.get(k)!r} now" for k in diff[:3]) or "fingerprint"
+    raise InputError(f"holds a batch made with other settings ({shown}); use another output folder, the same "
+                     "settings, or start again with resume=False", str(out), param="out")
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """``{"options": {"method": m}}`` as ``{"options.method": m}``."""
+    out: dict = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None, workers: int | None = None,
@@ -330,7 +349,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary = BatchSummary(output=str(out), units=len(units), units_run=len(todo))
-    if progress is not None:
+    if not todo and progress is not None:
         progress(done, total)
     if todo:
         done = _run_units(todo, config, model, out, scheduler, workers, summary, report, progress, done, total)
@@ -357,6 +376,8 @@ def _run_units(todo, config, model, out: Path, scheduler, workers, summary: Batc
         report(f"dashboard: {summary.dashboard}" if summary.dashboard
                else "dashboard: not available (pip install bokeh)")
         client.register_plugin(BatchPlugin(model), name=PLUGIN_NAME)
+        if progress is not None:
+            progress(done, total)
         futures = {client.submit(run_unit, u, config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
                    for u in todo}
         for fut in as_completed(list(futures)):

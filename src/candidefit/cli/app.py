@@ -209,6 +209,9 @@ def _register_commands() -> None:
     app.command()(demo)
     app.command()(evaluate)
     app.command()(view)
+    from candidefit.cli.batch import batch
+
+    app.command()(batch)
 
 
 _register_commands()

@@ -1,0 +1,165 @@
+"""The ``batch`` command: every face of photos, folders, videos, landmark files and MUCT tables,
+fitted on a Dask cluster into a resumable Parquet dataset (:func:`candidefit.batch.run`).
+
+Problems with one input (unreadable, no face, a corrupt video) are one warning line each while
+planning, rows with their ``error`` in the dataset, and listed in the summary; the run goes on.
+Exit status: 0 every row fitted, 1 some rows failed, 2 nothing fitted or a user error (a bad
+option, a scheduler that cannot be reached, an output folder of other settings), 130 / 143
+interrupted (the partitions written stay; the same command resumes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.common import JsonOpt, ModelOpt, cli_message, stderr_line, warning_line
+from candidefit.cli.common import print_json as _print_json
+from candidefit.cli.photo import (
+    CameraOpt,
+    CnnOpt,
+    ContourOpt,
+    FocalOpt,
+    LambdaCOpt,
+    LambdaOpt,
+    MaxPixelsOpt,
+    MethodOpt,
+    MinScoreOpt,
+    PriorOpt,
+    UpsampleOpt,
+    _fit_kwargs,
+    _interruptible,
+    _max_pixels,
+    _options,
+    _printable,
+)
+from candidefit.errors import InputError
+
+__all__ = ["batch"]
+
+#: The flag of each argument of :func:`candidefit.batch.run` an InputError may name.
+_BATCH_FLAGS = {"scheduler": "--scheduler", "workers": "--workers", "every": "--every", "chunk_size": "--chunk-size",
+                "out": "--output", "inputs": "INPUT", "image_size": "--image-size"}
+
+
+@contextmanager
+def _flags() -> Iterator[None]:
+    """An InputError naming an argument of :func:`candidefit.batch.run` names its flag instead
+    (the others keep theirs: :func:`candidefit.cli.common.cli_message`)."""
+    try:
+        yield
+    except InputError as exc:
+        if "resume=False" in exc.message:
+            exc = InputError(exc.message.replace("resume=False", "--restart"), exc.path, exc.line, exc.param)
+        flag = _BATCH_FLAGS.get(exc.param or "")
+        raise (exc.with_param_name(flag) if flag else InputError(cli_message(exc), None, None, exc.param)) from None
+
+
+class _ItemsBar:
+    """The rich progress bar of ``batch`` on stderr: items done of the total, items/s, the ETA."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._p = None
+        self._task = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        if self._p is None:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+            from rich.text import Text
+
+            class _Rate(TextColumn):
+                def render(self, task):  # noqa: D401 - rich API
+                    speed = task.finished_speed or task.speed
+                    return Text(f"{speed:.1f} items/s" if speed else "-- items/s")
+
+            self._p = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(), _Rate(""),
+                               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                               console=Console(stderr=True), transient=False)
+            self._p.start()
+            self._task = self._p.add_task("batch", total=total, completed=done)
+        self._p.update(self._task, completed=done, total=total)
+
+    def __enter__(self) -> _ItemsBar:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._p is not None:
+            self._p.stop()
+
+
+@_interruptible("the partitions written are kept; run the same command to resume")
+def batch(
+    inputs: list[Path] = typer.Argument(..., help="Photos, folders (recursive), videos, landmark files (.pts, .json) "
+                                        "and MUCT-style landmark tables (.csv).", show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", help="Folder of the Parquet dataset (created).",
+                                show_default=False),
+    scheduler: str | None = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler "
+                                         "(tcp://host:8786); default: a local cluster."),
+    workers: int | None = typer.Option(None, "--workers", min=1, help="Local worker processes (default: one per CPU)."),
+    every: int = typer.Option(1, "--every", min=1, help="Fit every K-th video frame."),
+    image_size: tuple[int, int] | None = typer.Option(None, "--image-size", show_default=False,
+                                                      help="Width and height of landmark files without a photo."),
+    scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of landmark files: ibug68, ibug49, all or a CSV."),
+    chunk_size: int = typer.Option(250, "--chunk-size", min=1, help="MUCT table rows per work unit."),
+    overlays: bool = typer.Option(False, "--overlays", help="Also write each photo's overlay, JSON and meshes "
+                                  "under OUT/_overlays/."),
+    resume: bool = typer.Option(True, "--resume/--restart", help="Keep the partitions on disk and fit the rest "
+                                "(default), or remove the dataset and start again."),
+    retry_failed: bool = typer.Option(False, "--retry-failed", help="Also refit the units that hold a failure."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr."),
+    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score."),
+    method: str = MethodOpt,
+    lambda_t: float | None = LambdaOpt,
+    prior: str | None = PriorOpt,
+    lambda_c: float | None = LambdaCOpt,
+    camera: str | None = CameraOpt,
+    focal_length: float | None = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: int | None = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    min_score: float | None = MinScoreOpt,
+    max_pixels: int | None = MaxPixelsOpt,
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Fit every face of a collection on Dask into a resumable Parquet dataset (one row per face)."""
+    from candidefit.batch import DetectorSpec, run
+    from candidefit.model.lookup import load_model
+
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    max_px = _max_pixels(max_pixels)
+    m = load_model(model)
+    with _ItemsBar(progress and not json_out) as bar, _flags():
+        summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
+                      detector=DetectorSpec(upsample=upsample, cnn=cnn), all_faces=all_faces, min_score=min_score,
+                      every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size, max_pixels=max_px,
+                      overlays=overlays, resume=resume, retry_failed=retry_failed, model=m, progress=bar,
+                      report=lambda line: stderr_line(_printable(line)),
+                      warn=lambda line: warning_line(_printable(line)))
+    s = summary
+    for line in s.failed:
+        stderr_line(_printable(f"candidefit: error: {line}"))
+    if s.failures > len(s.failed):
+        stderr_line(f"candidefit: error: ... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
+    if json_out:
+        _print_json(s.to_dict())
+    else:
+        typer.echo(_printable(
+            f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units, {s.units_run} run now); "
+            f"{s.faces_run} faces in {s.seconds:.1f} s = {s.faces_per_s:.1f} faces/s on {s.workers} worker(s)"))
+    if s.failures:
+        raise typer.Exit(1 if s.faces else 2)
