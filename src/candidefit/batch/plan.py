@@ -20,7 +20,16 @@ import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoChunk, VideoFile, WorkUnit, frames_of
+from candidefit.batch.units import (
+    FailedInput,
+    LandmarkFile,
+    MuctChunk,
+    PhotoChunk,
+    SkippedRows,
+    VideoFile,
+    WorkUnit,
+    frames_of,
+)
 from candidefit.batch.work import BatchConfig
 from candidefit.errors import InputError
 
@@ -80,6 +89,8 @@ def _muct_units(source: str, config: BatchConfig, warn: Callable[[str], None]) -
         faces = data.faces[k:k + n]
         out.append(MuctChunk(slug, source, c, names=tuple(f.name for f in faces), lines=tuple(f.line for f in faces),
                              landmarks=np.stack([f.landmarks for f in faces]), image_size=faces[0].image_size))
+    if data.skipped:
+        out.append(SkippedRows(slug, source, len(out), skipped=tuple((r.line, r.name, r.reason) for r in data.skipped)))
     return out
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "FailedInput",
+__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "FailedInput", "SkippedRows",
            "FACE_COLUMNS", "error_message"]
 
 #: The columns of a row, before the shape and animation parameters (``shape:ID``,
@@ -31,7 +31,7 @@ FACE_COLUMNS = ("chunk", "row", "source", "item", "line", "frame", "time_s", "fa
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal")
 #: The columns after the parameters.
 TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converged", "method", "warnings",
-                "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "error")
+                "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s", "error")
 
 
 def error_message(exc: BaseException) -> str:
@@ -46,7 +46,7 @@ def _float(value) -> float:
 
 
 def face_row(model, base: dict[str, Any], result=None, box=None, score=None, timing=None,
-             error: str | None = None) -> dict[str, Any]:
+             error: str | None = None, head_pose: bool = True) -> dict[str, Any]:
     """One row: ``base`` (chunk, row, source, item, ...), the fit's pose, parameters and measures
     (NaN/None without a result), stage timing and the error message.
 
@@ -63,6 +63,9 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     timing : dict, optional
         Seconds: ``read``, ``detection``, ``landmarks``, ``fit``.
     error : str, optional
+    head_pose : bool
+        Estimate the head pose (:meth:`FitResult.pose_dict`, a pinhole fit of its own that
+        takes about 2.5 times the fit; False: NaN pose columns).
 
     Returns
     -------
@@ -75,7 +78,7 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     row.update(box_x0=_float(box[0]), box_y0=_float(box[1]), box_x1=_float(box[2]), box_y1=_float(box[3]),
                score=_float(score), error=error,
                t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
-               t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")))
+               t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
     shape_ids, anim_ids = model.shape_unit_ids, model.animation_unit_ids
     if result is None:
         row.update(dict.fromkeys(("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
@@ -84,7 +87,9 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
         row.update({f"shape:{n}": math.nan for n in shape_ids})
         row.update({f"animation:{n}": math.nan for n in anim_ids})
         return row
-    pose = result.pose_dict() or {}
+    t0 = time.perf_counter()
+    pose = (result.pose_dict() or {}) if head_pose else {}
+    row["t_pose_s"] = time.perf_counter() - t0 if head_pose else math.nan
     t = [float(v) for v in np.asarray(pose.get("translation", [math.nan] * 3), dtype=float).ravel()]
     row.update(yaw_deg=_float(pose.get("yaw")), pitch_deg=_float(pose.get("pitch")),
                roll_deg=_float(pose.get("roll")), tx=t[0], ty=t[1], tz=t[2],
@@ -159,6 +164,22 @@ class FailedInput(WorkUnit):
 
 
 @dataclass(frozen=True)
+class SkippedRows(WorkUnit):
+    """The rows of a landmark table that give no face (:class:`candidefit.evaluation.muct_data.SkippedRow`):
+    one error row each (``line``, ``item`` = the name when there is one, the reason)."""
+
+    skipped: tuple[tuple[int, str | None, str], ...] = ()
+
+    @property
+    def n_items(self) -> int:
+        return len(self.skipped)
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        return [face_row(state.model, self._base(k, item=name, line=line), error=f"{self.source}:{line}: {reason}")
+                for k, (line, name, reason) in enumerate(self.skipped)]
+
+
+@dataclass(frozen=True)
 class MuctChunk(WorkUnit):
     """Consecutive faces of a MUCT-style landmark table (:mod:`candidefit.evaluation.muct_data`),
     each fitted with the pairs of its available points (a per-face sub-scheme of ``muct68``)."""
@@ -187,14 +208,14 @@ class MuctChunk(WorkUnit):
                 fin = np.all(np.isfinite(lm), axis=1)
                 box = (*np.min(lm[fin], axis=0), *np.max(lm[fin], axis=0))
                 out.append(face_row(state.model, {**base, "face": 0}, res, box=box,
-                                    timing={"fit": time.perf_counter() - t}))
+                                    timing={"fit": time.perf_counter() - t}, head_pose=config.head_pose))
             except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on
                 out.append(face_row(state.model, base, error=error_message(exc),
                                     timing={"fit": time.perf_counter() - t}))
         return out
 
 
-def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str, frame: int = 0,
+def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, frame: int = 0,
                 time_s: float = math.nan, no_face_error: bool = True) -> list[dict[str, Any]]:
     """The rows of one fitted image (:class:`candidefit.photo.pipeline.ImageFit`): one per face,
     or one row without a face (``error`` "no face found" unless ``no_face_error`` is False)."""
@@ -209,7 +230,7 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str, frame: i
         timing = {"read": fit.timing.get("read"), **face.timing}
         error = None if face.result.finite else "the fit is not finite (NaN or inf)"
         rows.append(face_row(model, base, face.result, box=face.box, score=face.confidence, timing=timing,
-                             error=error))
+                             error=error, head_pose=config.head_pose))
     return rows
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -63,8 +64,8 @@ class _ItemsBar:
 
     def __init__(self, enabled: bool):
         self.enabled = enabled
-        self._p = None
-        self._task = None
+        self._p: Any = None
+        self._task: Any = None
 
     def __call__(self, done: int, total: int) -> None:
         if not self.enabled:
@@ -119,6 +120,8 @@ def batch(
                                   "under OUT/_overlays/."),
     resume: bool = typer.Option(True, "--resume/--restart", help="Keep the partitions on disk and fit the rest "
                                 "(default), or remove the dataset and start again."),
+    head_pose: bool = typer.Option(True, "--head-pose/--no-head-pose", help="Estimate each face's head pose "
+                                   "(yaw/pitch/roll, translation; a pinhole fit of its own, about 2.5 times the fit)."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Also refit the units that hold a failure."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr."),
     all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score."),
@@ -147,7 +150,8 @@ def batch(
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(upsample=upsample, cnn=cnn), all_faces=all_faces, min_score=min_score,
                       every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size, max_pixels=max_px,
-                      overlays=overlays, resume=resume, retry_failed=retry_failed, model=m, progress=bar,
+                      head_pose=head_pose, overlays=overlays, resume=resume, retry_failed=retry_failed, model=m,
+                      progress=bar,
                       report=lambda line: stderr_line(_printable(line)),
                       warn=lambda line: warning_line(_printable(line)))
     s = summary
