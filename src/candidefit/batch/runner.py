@@ -158,7 +158,7 @@ class _Cluster:
 
                 n = self.n_workers or max(1, len(os.sched_getaffinity(0)))
                 self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                            dashboard_address="127.0.0.1:0" if _have("bokeh") else None,
+                                            dashboard_address="127.0.0.1:0",
                                             silence_logs=logging.ERROR, worker_dashboard_address=None)
                 self.client = Client(self.cluster)
         except BaseException:
