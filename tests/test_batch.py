@@ -89,9 +89,10 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
     assert len(df) == 92
     assert sorted(p.name for p in (tmp_path / "out").glob("input=*/*.parquet")) == \
         [f"part-{k:05d}.parquet" for k in range(5)]
-    assert [c for c in df.columns if c.startswith("shape:")] == [f"shape:{n}" for n in model.shape_unit_ids]
-    assert [c for c in df.columns if c.startswith("animation:")] == \
-        [f"animation:{n}" for n in model.animation_unit_ids]
+    shape_cols = [f"SU{k}" for k in range(14)]
+    anim_cols = list(model.animation_unit_ids)
+    assert list(df.columns[df.columns.get_loc("SU0"):][:79]) == shape_cols + anim_cols
+    assert anim_cols[:2] == ["AUV0", "AUV11"] and "FAP3" in anim_cols
     errors = df[df.error.notna()]
     assert errors.line.tolist() == [47, 93] and errors.face.tolist() == [-1, -1]
     assert errors.error.str.startswith(f"{muct_slice}:").all()
@@ -103,9 +104,8 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
         f = data.faces[k]
         res = fitters.get(f.scheme(scheme)).fit(f.landmarks, image_size=f.image_size)
         row = faces.iloc[k]
-        assert [row[f"shape:{n}"] for n in model.shape_unit_ids] == pytest.approx(res.shape.tolist(), abs=1e-12)
-        assert [row[f"animation:{n}"] for n in model.animation_unit_ids] == \
-            pytest.approx(res.animation.tolist(), abs=1e-12)
+        assert [row[c] for c in shape_cols] == pytest.approx(res.shape.tolist(), abs=1e-12)
+        assert [row[c] for c in anim_cols] == pytest.approx(res.animation.tolist(), abs=1e-12)
         assert row.e_flip == res.e_flip and row.mse_px2 == pytest.approx(res.mse_px2, rel=1e-12)
         assert row.yaw_deg == pytest.approx(res.pose_dict()["yaw"], abs=1e-9)
     assert faces.converged.all() and (faces.e_flip == 0).all()
@@ -238,8 +238,11 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     broken.write_bytes(b"not a jpeg")
     inputs = [shared_dir / "images", shared_dir / "images" / "einstein.pts", video, broken, tmp_path / "missing.png"]
     out = tmp_path / "out"
-    s = batch.run(inputs, out, scheduler=scheduler, every=2, model=model, warn=lambda _m: None)
+    s = batch.run(inputs, out, scheduler=scheduler, every=2, model=model, warn=lambda _m: None, overlays=True)
     df = batch.read(out)
+    overlays = sorted(p.name for p in (out / "_overlays").rglob("*_overlay.png"))
+    assert overlays == ["biden_overlay.png", "einstein_overlay.png", "einstein_overlay.png", "image_0010_overlay.png",
+                        "obama_overlay.png"]  # the folder's 4 and the annotated face's (its own input folder)
     assert (s.faces, s.failures) == (4 + 1 + 2, 2)
     photos = df[df.source == str(shared_dir / "images")]
     assert [Path(p).name for p in photos.item] == ["biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"]
@@ -247,7 +250,7 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     annotated = df[df.source == str(shared_dir / "images" / "einstein.pts")].iloc[0]
     expected = fit_image(shared_dir / "images" / "einstein.jpg", landmarks=read_landmarks(
         shared_dir / "images" / "einstein.pts"), model=model)
-    assert annotated["shape:Head height"] == pytest.approx(expected.faces[0].result.shape[0], abs=1e-12)
+    assert annotated["SU0"] == pytest.approx(expected.faces[0].result.shape[0], abs=1e-12)
     frames = df[df.source == str(video)]
     assert frames.frame.tolist() == [0, 2] and (frames.face == 0).all()
     bad = df[df.error.notna()]

@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,6 +135,25 @@ def _require_dask() -> None:
         raise InputError("the batch needs dask.distributed, pyarrow and pandas: pip install 'candidefit[batch]'")
 
 
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while inside (in the main thread; elsewhere nothing changes): processes
+    started meanwhile inherit the disposition, and Python leaves an ignored SIGINT ignored, so
+    a Ctrl-C at the terminal, sent to the whole process group, reaches only the client, which
+    shuts the cluster down (instead of every worker printing its own traceback)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class _Cluster:
     """A Dask client: connected to ``scheduler``, or to a local cluster of ``workers`` processes
     (one thread each) that it owns and closes (``with`` block)."""
@@ -157,9 +177,10 @@ class _Cluster:
                 from distributed import LocalCluster
 
                 n = self.n_workers or max(1, len(os.sched_getaffinity(0)))
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                            dashboard_address="127.0.0.1:0",
-                                            silence_logs=logging.ERROR, worker_dashboard_address=None)
+                with _sigint_ignored():  # the worker processes inherit it: Ctrl-C is the client's to handle
+                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                                dashboard_address="127.0.0.1:0",
+                                                silence_logs=logging.ERROR, worker_dashboard_address=None)
                 self.client = Client(self.cluster)
         except BaseException:
             self.__exit__(None, None, None)

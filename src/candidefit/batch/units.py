@@ -24,14 +24,23 @@ from candidefit.errors import CandidefitError, InputError
 __all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "FailedInput", "SkippedRows",
            "FACE_COLUMNS", "error_message"]
 
-#: The columns of a row, before the shape and animation parameters (``shape:ID``,
-#: ``animation:ID``) and :data:`TAIL_COLUMNS`.
+#: The columns of a row, before the shape and animation parameters (their short ids ``SU0`` …
+#: ``SU13``, ``AUV0``, ``FAP3`` …: :func:`parameter_columns`) and :data:`TAIL_COLUMNS`.
 FACE_COLUMNS = ("chunk", "row", "source", "item", "line", "frame", "time_s", "face", "n_detected",
                 "box_x0", "box_y0", "box_x1", "box_y1", "score",
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal")
 #: The columns after the parameters.
 TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converged", "method", "warnings",
                 "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s", "error")
+
+
+def parameter_columns(model) -> tuple[list[str], list[str]]:
+    """The columns of the shape and of the animation parameters: their short ids, as in the short
+    track table (:func:`candidefit.io.tables.shape_unit_short_ids`, ``SU0`` …; the animation
+    units' own ``AUV11``, ``FAP3`` …)."""
+    from candidefit.io.tables import shape_unit_short_ids
+
+    return list(shape_unit_short_ids(model)), list(model.animation_unit_ids)
 
 
 def error_message(exc: BaseException) -> str:
@@ -53,7 +62,7 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     Parameters
     ----------
     model : CandideModel
-        For the parameter names (``shape:ID``, ``animation:ID``, by short id).
+        For the parameter columns (:func:`parameter_columns`).
     base : dict
         The row's place: ``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
         ``face``, ``n_detected``.
@@ -79,13 +88,12 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
                score=_float(score), error=error,
                t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
                t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
-    shape_ids, anim_ids = model.shape_unit_ids, model.animation_unit_ids
+    shape_ids, anim_ids = parameter_columns(model)
     if result is None:
         row.update(dict.fromkeys(("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
                                   "e_flipw", "mse_px2", "reprojection_rmse_px"), math.nan))
         row.update(e_flip=None, converged=None, method=None, warnings=None)
-        row.update({f"shape:{n}": math.nan for n in shape_ids})
-        row.update({f"animation:{n}": math.nan for n in anim_ids})
+        row.update(dict.fromkeys(shape_ids + anim_ids, math.nan))
         return row
     t0 = time.perf_counter()
     pose = (result.pose_dict() or {}) if head_pose else {}
@@ -97,8 +105,8 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
                e_flip=int(result.e_flip), e_flipw=float(result.e_flipw), mse_px2=float(result.mse_px2),
                reprojection_rmse_px=float(result.reprojection_rmse_px), converged=bool(result.converged),
                method=result.method, warnings="; ".join(result.warning_codes) or None)
-    row.update({f"shape:{n}": float(v) for n, v in zip(shape_ids, result.shape, strict=True)})
-    row.update({f"animation:{n}": float(v) for n, v in zip(anim_ids, result.animation, strict=True)})
+    row.update({n: float(v) for n, v in zip(shape_ids, result.shape, strict=True)})
+    row.update({n: float(v) for n, v in zip(anim_ids, result.animation, strict=True)})
     return row
 
 
@@ -205,8 +213,7 @@ class MuctChunk(WorkUnit):
                 available = np.all(np.isfinite(lm), axis=1)
                 fitter = state.fitters.get(scheme.restricted(available), config.options)
                 res = fitter.fit(lm, image_size=self.image_size)
-                fin = np.all(np.isfinite(lm), axis=1)
-                box = (*np.min(lm[fin], axis=0), *np.max(lm[fin], axis=0))
+                box = (*np.min(lm[available], axis=0), *np.max(lm[available], axis=0))
                 out.append(face_row(state.model, {**base, "face": 0}, res, box=box,
                                     timing={"fit": time.perf_counter() - t}, head_pose=config.head_pose))
             except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on

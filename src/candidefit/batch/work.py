@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from candidefit.batch.units import FACE_COLUMNS, TAIL_COLUMNS, WorkUnit, error_message, face_row
+from candidefit.batch.units import FACE_COLUMNS, TAIL_COLUMNS, WorkUnit, error_message, face_row, parameter_columns
 from candidefit.fit.options import FitOptions
 
 __all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "columns", "arrow_schema",
@@ -145,8 +145,8 @@ def _state(model) -> WorkerState:
 
 def columns(model) -> list[str]:
     """The dataset's columns, in order (without the ``input`` partition column)."""
-    return (list(FACE_COLUMNS) + [f"shape:{n}" for n in model.shape_unit_ids]
-            + [f"animation:{n}" for n in model.animation_unit_ids] + list(TAIL_COLUMNS))
+    shape, animation = parameter_columns(model)
+    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS)
 
 
 def arrow_schema(model):
