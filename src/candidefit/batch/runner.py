@@ -270,7 +270,7 @@ def _flat(d: dict, prefix: str = "") -> dict:
 def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None, workers: int | None = None,
         options: FitOptions | None = None, *, detector: DetectorSpec | None = None, all_faces: bool = False,
         min_score: float | None = None, every: int = 1, image_size: tuple[int, int] | None = None,
-        scheme: str = "ibug68", chunk_size: int = 250, max_pixels: int = 40_000_000, head_pose: bool = True,
+        scheme: str = "ibug68", chunk_size: int = 250, max_pixels: int = 40_000_000,
         overlays: bool = False,
         resume: bool = True, retry_failed: bool = False, model=None,
         progress: Callable[[int, int], None] | None = None, report: Callable[[str], None] | None = None,
@@ -305,9 +305,6 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
         MUCT rows per unit (>= 1).
     max_pixels : int
         Larger photos are refused.
-    head_pose : bool
-        Estimate each face's head pose (False: NaN pose columns; the fit alone is about 3 times
-        faster on MUCT).
     overlays : bool
         Also write each photo's overlay, JSON and meshes under ``out/_overlays/``.
     resume : bool
@@ -351,7 +348,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     config = BatchConfig(options=merge_options(options, fit_kwargs), detector=detector or DetectorSpec(),
                          all_faces=bool(all_faces), min_score=min_score, every=every,
                          image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
-                         scheme=scheme, chunk_size=chunk_size, max_pixels=max_pixels, head_pose=bool(head_pose),
+                         scheme=scheme, chunk_size=chunk_size, max_pixels=max_pixels,
                          overlays=bool(overlays),
                          out=str(out))
     out = Path(out)

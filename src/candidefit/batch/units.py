@@ -55,7 +55,7 @@ def _float(value) -> float:
 
 
 def face_row(model, base: dict[str, Any], result=None, box=None, score=None, timing=None,
-             error: str | None = None, head_pose: bool = True) -> dict[str, Any]:
+             error: str | None = None) -> dict[str, Any]:
     """One row: ``base`` (chunk, row, source, item, ...), the fit's pose, parameters and measures
     (NaN/None without a result), stage timing and the error message.
 
@@ -72,9 +72,6 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     timing : dict, optional
         Seconds: ``read``, ``detection``, ``landmarks``, ``fit``.
     error : str, optional
-    head_pose : bool
-        Estimate the head pose (:meth:`FitResult.pose_dict`, a pinhole fit of its own that
-        takes about 2.5 times the fit; False: NaN pose columns).
 
     Returns
     -------
@@ -96,8 +93,8 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
         row.update(dict.fromkeys(shape_ids + anim_ids, math.nan))
         return row
     t0 = time.perf_counter()
-    pose = (result.pose_dict() or {}) if head_pose else {}
-    row["t_pose_s"] = time.perf_counter() - t0 if head_pose else math.nan
+    pose = result.pose_dict() or {}  # the head pose: a pinhole fit of its own (t_pose_s)
+    row["t_pose_s"] = time.perf_counter() - t0
     t = [float(v) for v in np.asarray(pose.get("translation", [math.nan] * 3), dtype=float).ravel()]
     row.update(yaw_deg=_float(pose.get("yaw")), pitch_deg=_float(pose.get("pitch")),
                roll_deg=_float(pose.get("roll")), tx=t[0], ty=t[1], tz=t[2],
@@ -215,7 +212,7 @@ class MuctChunk(WorkUnit):
                 res = fitter.fit(lm, image_size=self.image_size)
                 box = (*np.min(lm[available], axis=0), *np.max(lm[available], axis=0))
                 out.append(face_row(state.model, {**base, "face": 0}, res, box=box,
-                                    timing={"fit": time.perf_counter() - t}, head_pose=config.head_pose))
+                                    timing={"fit": time.perf_counter() - t}))
             except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on
                 out.append(face_row(state.model, base, error=error_message(exc),
                                     timing={"fit": time.perf_counter() - t}))
@@ -237,7 +234,7 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, f
         timing = {"read": fit.timing.get("read"), **face.timing}
         error = None if face.result.finite else "the fit is not finite (NaN or inf)"
         rows.append(face_row(model, base, face.result, box=face.box, score=face.confidence, timing=timing,
-                             error=error, head_pose=config.head_pose))
+                             error=error))
     return rows
 
 

@@ -66,8 +66,6 @@ class BatchConfig:
         MUCT rows per unit (photos per unit: ``max(1, chunk_size // 32)``).
     max_pixels : int
         Larger photos are refused (:func:`candidefit.photo.imaging.read_image`).
-    head_pose : bool
-        Estimate each face's head pose (the pose columns; False: NaN, about 3 times faster).
     overlays : bool
         Write overlays and meshes beside the dataset (``_overlays/INPUT/``).
     out : str
@@ -83,7 +81,6 @@ class BatchConfig:
     scheme: str = "ibug68"
     chunk_size: int = 250
     max_pixels: int = 40_000_000
-    head_pose: bool = True
     overlays: bool = False
     out: str = "."
 

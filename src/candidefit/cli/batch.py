@@ -120,8 +120,6 @@ def batch(
                                   "under OUT/_overlays/."),
     resume: bool = typer.Option(True, "--resume/--restart", help="Keep the partitions on disk and fit the rest "
                                 "(default), or remove the dataset and start again."),
-    head_pose: bool = typer.Option(True, "--head-pose/--no-head-pose", help="Estimate each face's head pose "
-                                   "(yaw/pitch/roll, translation; a pinhole fit of its own, about 2.5 times the fit)."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Also refit the units that hold a failure."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr."),
     all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score."),
@@ -150,7 +148,7 @@ def batch(
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(upsample=upsample, cnn=cnn), all_faces=all_faces, min_score=min_score,
                       every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size, max_pixels=max_px,
-                      head_pose=head_pose, overlays=overlays, resume=resume, retry_failed=retry_failed, model=m,
+                      overlays=overlays, resume=resume, retry_failed=retry_failed, model=m,
                       progress=bar,
                       report=lambda line: stderr_line(_printable(line)),
                       warn=lambda line: warning_line(_printable(line)))
