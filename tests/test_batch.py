@@ -1,7 +1,10 @@
 """``candidefit batch`` / :mod:`candidefit.batch` on a real ``dask.distributed`` LocalCluster
 (2 worker processes): a slice of the MUCT table and the shared photos into the Parquet
 dataset; the rows equal the library's own fits; resume, exactly once after SIGKILL, a folder of
-other settings refused, failures recorded and retried, no process left behind."""
+other settings refused, failures recorded and retried, no process left behind.
+
+The plan, the units' rows, the fingerprint and the manifest need no Dask: those tests also run
+in the core-only environment (the others skip there)."""
 
 from __future__ import annotations
 
@@ -16,22 +19,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-pytest.importorskip("pyarrow")
-pytest.importorskip("pandas")
-psutil = pytest.importorskip("psutil")
-
-from candidefit import batch  # noqa: E402
-from candidefit.errors import InputError  # noqa: E402
-
-pytestmark = pytest.mark.slow
+from candidefit import batch
+from candidefit.batch.dataset import MANIFEST, done_keys, load_manifest, remove_dataset, write_manifest
+from candidefit.batch.plan import input_slug, plan_units
+from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoChunk, SkippedRows
+from candidefit.batch.work import BatchConfig, WorkerState
+from candidefit.errors import InputError
 
 #: Columns that hold times (they differ between runs; every other column must not).
 TIMES = ("t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s")
 
 
 @pytest.fixture(scope="module")
-def scheduler():
+def dask_env():
+    """Skip without the batch extra (the core-only environment)."""
+    for module in ("distributed", "pyarrow", "pandas", "psutil"):
+        pytest.importorskip(module)
+
+
+@pytest.fixture(scope="module")
+def scheduler(dask_env):
     """A LocalCluster of 2 worker processes (one thread each), shared by the module's tests."""
     import logging
 
@@ -73,6 +80,7 @@ def _same(a, b) -> None:
                    [None if (isinstance(v, float) and math.isnan(v)) else v for v in y], col
 
 
+@pytest.mark.slow
 def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_path):
     """90 faces, each row the Fitter's result for its per-face sub-scheme; the 2 bad rows are
     error rows naming file and line; 4 units of 25 rows + the skipped rows' unit."""
@@ -129,6 +137,7 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
 
 
+@pytest.mark.slow
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slice, model, tmp_path):
     """SIGKILL of the whole run (client and its local cluster) after some partitions; the same
     command finishes the rest; the dataset equals the uninterrupted run's row by row."""
@@ -167,10 +176,13 @@ def _group_alive(pgid: int) -> bool:
 
 
 def _children() -> set[int]:
+    import psutil
+
     return {c.pid for c in psutil.Process().children(recursive=True) if c.is_running()
-            and c.status() != psutil.STATUS_ZOMBIE}
+            and c.status() != "zombie"}
 
 
+@pytest.mark.slow
 def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_slice, model, tmp_path):
     """Without a scheduler run() starts 2 local workers and leaves no process behind, also when
     interrupted (KeyboardInterrupt from the progress callback); the interrupted run resumes."""
@@ -210,7 +222,8 @@ def _wait_no_children(before: set[int], seconds: float = 10) -> bool:
     return False
 
 
-def test_unreachable_scheduler_is_one_line(muct_slice, model, tmp_path, monkeypatch):
+@pytest.mark.slow
+def test_unreachable_scheduler_is_one_line(dask_env, muct_slice, model, tmp_path, monkeypatch):
     import candidefit.batch.runner as runner
 
     monkeypatch.setattr(runner, "SCHEDULER_TIMEOUT_S", 1.0)
@@ -219,6 +232,7 @@ def test_unreachable_scheduler_is_one_line(muct_slice, model, tmp_path, monkeypa
     assert exc.value.param == "scheduler" and "\n" not in str(exc.value)
 
 
+@pytest.mark.slow
 def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp_path):
     """The shared photos (a folder: 4 photos, one face each), an annotated face (.pts with its
     photo), a 3-frame video every 2nd frame, a broken photo and a missing file: every face
@@ -264,6 +278,7 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     _same(batch.read(out), df)
 
 
+@pytest.mark.slow
 def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsys):
     """``candidefit batch --json``: one JSON object (the summary); exit 1 when some rows failed."""
     import json
@@ -281,3 +296,110 @@ def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsy
     assert rc == 2
     err = capsys.readouterr().err
     assert "settings (chunk_size 50 there, 10 now)" in err and "--restart" in err and "--output" not in err
+
+
+# ------------------------------------------------------------------ without Dask (core too)
+
+
+def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
+    """A table in chunks plus its skipped rows, a folder of photos, a landmark file with the
+    photo beside it, a missing file and an unknown extension (one warning line each, a failed
+    unit each); an input given twice is planned once; partition names are stable and unique."""
+    (tmp_path / "notes.txt").write_text("x")
+    warned: list[str] = []
+    inputs = [muct_slice, shared_dir / "images", shared_dir / "images" / "einstein.pts", tmp_path / "gone.jpg",
+              tmp_path / "notes.txt", muct_slice]
+    units = plan_units(inputs, BatchConfig(chunk_size=25), warned.append)
+    kinds = [type(u) for u in units]
+    assert kinds == [MuctChunk] * 4 + [SkippedRows, PhotoChunk, LandmarkFile, FailedInput, FailedInput]
+    assert [u.n_items for u in units[:5]] == [25, 25, 25, 15, 2]
+    assert [u.chunk for u in units[:5]] == [0, 1, 2, 3, 4]
+    assert units[4].skipped[0][:2] == (47, "i999qa-fn")
+    assert [Path(f).name for f in units[5].files] == ["biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"]
+    assert units[6].image == str(shared_dir / "images" / "einstein.jpg")
+    assert units[7].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
+    assert "not a photo, video, landmark file" in units[8].message
+    assert len(warned) == 4 and warned[2:] == [units[7].message, units[8].message]
+    assert len({u.key for u in units}) == len(units)
+    assert units[0].key == f"input={input_slug(str(muct_slice))}/part-00000.parquet"
+    slug = input_slug(str(muct_slice))
+    assert slug.startswith("slice.csv-") and len(slug) == len("slice.csv-") + 8
+    other = tmp_path / "x" / "slice.csv"
+    assert input_slug(str(other)) != slug and input_slug(str(other)).startswith("slice.csv-")
+    with pytest.raises(InputError, match="no input given") as exc:
+        plan_units([], BatchConfig(), warned.append)
+    assert exc.value.param == "inputs"
+
+
+def test_unit_rows_are_the_library_fits(muct_slice, shared_dir, model):
+    """A MUCT chunk's rows: each face's Fitter result for its available points; skipped rows and
+    a failed input as error rows; a landmark file with only an image size fitted by fit_image,
+    without one an error row naming image_size."""
+    from candidefit.evaluation.muct_data import read_muct
+    from candidefit.fit.fitter import Fitters
+    from candidefit.fit.schemes import muct68
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.pipeline import fit_image
+
+    config = BatchConfig(chunk_size=30)
+    units = plan_units([muct_slice], config, lambda _m: None)
+    state = WorkerState(model)
+    rows = units[2].rows(state, config)  # faces 60-89: one with unavailable points among them?
+    faces = read_muct(muct_slice, warn=lambda _m: None).faces[60:90]
+    assert [r["item"] for r in rows] == [f.name for f in faces] and [r["row"] for r in rows] == list(range(30))
+    fitters = Fitters(model)
+    for r, f in zip(rows, faces, strict=True):
+        res = fitters.get(f.scheme(muct68())).fit(f.landmarks, image_size=f.image_size)
+        assert r["error"] is None and r["face"] == 0 and r["line"] == f.line
+        assert [r[f"SU{k}"] for k in range(14)] == res.shape.tolist()
+        assert [r[a] for a in model.animation_unit_ids] == res.animation.tolist()
+        assert r["e_flip"] == res.e_flip and r["mse_px2"] == res.mse_px2
+        assert r["box_x0"] == np.nanmin(f.landmarks[:, 0]) and r["box_y1"] == np.nanmax(f.landmarks[:, 1])
+    assert any(not f.available.all() for f in faces)  # sub-schemes were used
+    skipped = units[-1].rows(state, config)
+    assert [(r["line"], r["face"]) for r in skipped] == [(47, -1), (93, -1)]
+    assert skipped[0]["error"] == f"{muct_slice}:47: 5 columns, the header has 138"
+    assert skipped[1]["error"] == f"{muct_slice}:93: y01 'abc' is not a number"
+    assert math.isnan(skipped[0]["SU0"]) and skipped[0]["e_flip"] is None
+
+    pts = shared_dir / "images" / "einstein.pts"
+    sized = LandmarkFile("x", str(pts), 0, image=None, image_size=(600, 800))
+    (row,) = sized.rows(state, config)
+    expected = fit_image(None, landmarks=read_landmarks(pts), image_size=(600, 800), model=model).faces[0].result
+    assert row["error"] is None and row["SU0"] == expected.shape[0] and row["face"] == 0
+    (row,) = LandmarkFile("x", str(pts), 0).rows(state, config)
+    assert row["error"] == f"{pts}: no photo of the same name beside the landmark file, and no image_size given"
+    (row,) = FailedInput("y", "/no/such", 0, message="/no/such: no such file or folder").rows(state, config)
+    assert (row["source"], row["face"], row["error"]) == ("/no/such", -1, "/no/such: no such file or folder")
+
+
+def test_fingerprint_and_manifest(tmp_path):
+    """The fingerprint changes with what changes the rows, not with the output or the overlays;
+    the manifest round-trips, keeps the units of an earlier plan, and a foreign one is refused;
+    removing a dataset removes only its own files."""
+    from candidefit.batch.runner import _check_fingerprint
+    from candidefit.fit.options import FitOptions
+
+    base = BatchConfig()
+    assert base.fingerprint() == BatchConfig(out="elsewhere", overlays=True).fingerprint()
+    for other in (BatchConfig(options=FitOptions(method="A6-WP")), BatchConfig(every=2), BatchConfig(chunk_size=10),
+                  BatchConfig(all_faces=True), BatchConfig(min_score=0.5)):
+        assert other.fingerprint() != base.fingerprint()
+    a = PhotoChunk("a-1", "a.jpg", 0, files=("a.jpg",))
+    b = PhotoChunk("b-2", "b.jpg", 0, files=("b.jpg",))
+    m1 = write_manifest(tmp_path, base.fingerprint(), base.fingerprint_fields(), [a, b], None)
+    m2 = write_manifest(tmp_path, base.fingerprint(), base.fingerprint_fields(), [b], m1)
+    assert [u["key"] for u in m2["units"]] == [b.key, a.key] and load_manifest(tmp_path) == m2
+    other = BatchConfig(every=3)
+    with pytest.raises(InputError, match=r"other settings \(every 1 there, 3 now\)") as exc:
+        _check_fingerprint(tmp_path, m2, other.fingerprint(), other.fingerprint_fields())
+    assert exc.value.param == "out"
+    (tmp_path / a.key).parent.mkdir()
+    (tmp_path / a.key).write_bytes(b"")
+    (tmp_path / "mine.txt").write_text("kept")
+    assert done_keys(tmp_path) == {a.key}
+    remove_dataset(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
+    (tmp_path / MANIFEST).write_text('{"format": "something else"}')
+    with pytest.raises(InputError, match="not a candidefit batch manifest"):
+        load_manifest(tmp_path)

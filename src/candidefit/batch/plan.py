@@ -150,7 +150,11 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")
     units: list[WorkUnit] = []
     seen: set[str] = set()
+    given: set[str] = set()
     for source in sources:
+        if os.path.abspath(source) in given:  # given twice: planned (and warned about) once
+            continue
+        given.add(os.path.abspath(source))
         try:
             planned = _one_input(source, config, warn)
         except InputError as exc:
