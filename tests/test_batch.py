@@ -95,6 +95,10 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
     assert len(warned) == 2 and all(str(muct_slice) in w for w in warned)
     df = batch.read(tmp_path / "out")
     assert len(df) == 92
+    import pandas as pd
+
+    plain = pd.read_parquet(tmp_path / "out")  # the manifest (_manifest.json) is no data to pyarrow
+    assert len(plain) == 92 and set(plain.columns) == set(df.columns)
     assert sorted(p.name for p in (tmp_path / "out").glob("input=*/*.parquet")) == \
         [f"part-{k:05d}.parquet" for k in range(5)]
     shape_cols = [f"SU{k}" for k in range(14)]
