@@ -23,7 +23,7 @@ def test_the_package_follows_the_layer_order():
     res = run_layers()
     assert res.returncode == 0, res.stdout + res.stderr
     assert res.stdout.splitlines() == [res.stdout.strip()]  # one line: the order
-    assert "errors/_version/util < model < geometry < io < fit < photo < view < evaluation < cli" in res.stdout
+    assert "errors/_version/util < model < geometry < io < fit < photo < view < evaluation < batch < cli" in res.stdout
     assert layers.check(PACKAGE_DIR) == []
 
 
