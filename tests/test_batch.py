@@ -99,7 +99,7 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
 
     plain = pd.read_parquet(tmp_path / "out")  # the manifest (_manifest.json) is no data to pyarrow
     assert len(plain) == 92 and set(plain.columns) == set(df.columns)
-    assert sorted(p.name for p in (tmp_path / "out").glob("input=*/*.parquet")) == \
+    assert sorted(p.name for p in (tmp_path / "out").glob("input=*/part-*.parquet")) == \
         [f"part-{k:05d}.parquet" for k in range(5)]
     shape_cols = [f"SU{k}" for k in range(14)]
     anim_cols = list(model.animation_unit_ids)
@@ -152,11 +152,11 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slic
     args = (str(muct_slice), "-o", str(out), "--workers", "2", "--chunk-size", "10", "--no-progress")
     p = _cli(*args)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and p.poll() is None and len(list(out.glob("input=*/*.parquet"))) < 2:
+    while time.monotonic() < deadline and p.poll() is None and len(list(out.glob("input=*/part-*.parquet"))) < 2:
         time.sleep(0.02)
     os.killpg(p.pid, signal.SIGKILL)
     p.communicate()
-    done_at_kill = len(list(out.glob("input=*/*.parquet")))
+    done_at_kill = len(list(out.glob("input=*/part-*.parquet")))
     assert 2 <= done_at_kill < 10, "the run must be killed halfway"
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and _group_alive(p.pid):
@@ -211,7 +211,7 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
         batch.run([muct_slice], tmp_path / "b", workers=1, chunk_size=45, model=model, warn=lambda _m: None,
                   progress=interrupt)
     assert _wait_no_children(before)
-    assert len(list((tmp_path / "b").glob("input=*/*.parquet"))) == 1
+    assert len(list((tmp_path / "b").glob("input=*/part-*.parquet"))) == 1
     s = batch.run([muct_slice], tmp_path / "b", scheduler=scheduler, chunk_size=45, model=model, warn=lambda _m: None)
     assert (s.units_run, s.faces) == (2, 90)
     _same(batch.read(tmp_path / "b"), batch.read(tmp_path / "a"))
