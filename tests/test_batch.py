@@ -333,6 +333,11 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     with pytest.raises(InputError, match="no input given") as exc:
         plan_units([], BatchConfig(), warned.append)
     assert exc.value.param == "inputs"
+    from candidefit.batch import DetectorSpec
+
+    with pytest.raises(InputError, match="detector must be one of") as exc:
+        DetectorSpec("nope").validated()
+    assert exc.value.param == "detector" and DetectorSpec("mediapipe").validated().name == "mediapipe"
 
 
 def test_unit_rows_are_the_library_fits(muct_slice, shared_dir, model):
@@ -387,7 +392,8 @@ def test_fingerprint_and_manifest(tmp_path):
     base = BatchConfig()
     assert base.fingerprint() == BatchConfig(out="elsewhere", overlays=True).fingerprint()
     for other in (BatchConfig(options=FitOptions(method="A6-WP")), BatchConfig(every=2), BatchConfig(chunk_size=10),
-                  BatchConfig(all_faces=True), BatchConfig(min_score=0.5)):
+                  BatchConfig(all_faces=True), BatchConfig(min_score=0.5),
+                  BatchConfig(detector=batch.DetectorSpec("mediapipe"))):
         assert other.fingerprint() != base.fingerprint()
     a = PhotoChunk("a-1", "a.jpg", 0, files=("a.jpg",))
     b = PhotoChunk("b-2", "b.jpg", 0, files=("b.jpg",))

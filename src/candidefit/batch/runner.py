@@ -292,7 +292,8 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     options : FitOptions, optional
         Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ...) override them.
     detector : DetectorSpec, optional
-        The face detector of photos and video frames (default dlib's HOG detector).
+        The face detector of photos and video frames (default dlib's HOG detector; ``name``
+        ``mediapipe`` for MediaPipe Face Mesh).
     all_faces, min_score
         As for :func:`candidefit.photo.pipeline.fit_image`.
     every : int
@@ -345,7 +346,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     report = report if report is not None else (lambda _msg: None)
     model = model if model is not None else load_model()
-    config = BatchConfig(options=merge_options(options, fit_kwargs), detector=detector or DetectorSpec(),
+    config = BatchConfig(options=merge_options(options, fit_kwargs), detector=(detector or DetectorSpec()).validated(),
                          all_faces=bool(all_faces), min_score=min_score, every=every,
                          image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
                          scheme=scheme, chunk_size=chunk_size, max_pixels=max_pixels,

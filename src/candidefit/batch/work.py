@@ -24,24 +24,35 @@ PLUGIN_NAME = "candidefit-batch"
 
 @dataclass(frozen=True)
 class DetectorSpec:
-    """How a worker makes its face detector (dlib's HOG or CNN detector and shape predictor).
+    """How a worker makes its face detector (:func:`candidefit.photo.pipeline.make_detector`).
 
     Attributes
     ----------
+    name : str
+        ``dlib`` (68 iBUG points) or ``mediapipe`` (478 Face Mesh points); each photo and video
+        frame is detected on its own (no tracking: the rows do not depend on how the work is split).
     upsample : int, optional
         dlib upsampling 0-4 (None: automatic).
     cnn : bool
         dlib's CNN face detector.
     """
 
+    name: str = "dlib"
     upsample: int | None = None
     cnn: bool = False
 
     def make(self):
-        """A new :class:`candidefit.photo.detect.DlibDetector`."""
-        from candidefit.photo.detect import DlibDetector
+        """A new detector (:func:`candidefit.photo.pipeline.make_detector`)."""
+        from candidefit.photo.pipeline import make_detector
 
-        return DlibDetector(upsample=self.upsample, cnn=self.cnn)
+        return make_detector(self.name, upsample=self.upsample, cnn=self.cnn)
+
+    def validated(self) -> DetectorSpec:
+        """The same spec; :class:`InputError` (``param='detector'``) for an unknown name."""
+        from candidefit.photo.pipeline import detector_scheme
+
+        detector_scheme(self.name)
+        return self
 
 
 @dataclass(frozen=True)

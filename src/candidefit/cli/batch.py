@@ -23,6 +23,7 @@ from candidefit.cli.photo import (
     CameraOpt,
     CnnOpt,
     ContourOpt,
+    DetectorOpt,
     FocalOpt,
     LambdaCOpt,
     LambdaOpt,
@@ -43,7 +44,7 @@ __all__ = ["batch"]
 
 #: The flag of each argument of :func:`candidefit.batch.run` an InputError may name.
 _BATCH_FLAGS = {"scheduler": "--scheduler", "workers": "--workers", "every": "--every", "chunk_size": "--chunk-size",
-                "out": "--output", "inputs": "INPUT", "image_size": "--image-size"}
+                "out": "--output", "inputs": "INPUT", "image_size": "--image-size", "detector": "--detector"}
 
 
 @contextmanager
@@ -130,6 +131,7 @@ def batch(
     camera: str | None = CameraOpt,
     focal_length: float | None = FocalOpt,
     contour: str = ContourOpt,
+    detector_name: str = DetectorOpt,
     upsample: int | None = UpsampleOpt,
     cnn: bool = CnnOpt,
     min_score: float | None = MinScoreOpt,
@@ -146,7 +148,8 @@ def batch(
     m = load_model(model)
     with _ItemsBar(progress and not json_out) as bar, _flags():
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
-                      detector=DetectorSpec(upsample=upsample, cnn=cnn), all_faces=all_faces, min_score=min_score,
+                      detector=DetectorSpec(detector_name, upsample=upsample, cnn=cnn), all_faces=all_faces,
+                      min_score=min_score,
                       every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size, max_pixels=max_px,
                       overlays=overlays, resume=resume, retry_failed=retry_failed, model=m,
                       progress=bar,
