@@ -171,6 +171,17 @@ def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:
     return R, float(sv.mean())
 
 
+def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> WeakPerspectiveCamera:
+    """The closed-form weak-perspective camera of :func:`estimate_weak_perspective` (H&Z Algorithm
+    7.2 and the nearest scaled rotation) for checked points."""
+    Xm = np.average(X, axis=0, weights=w)
+    xm = np.average(x, axis=0, weights=w)
+    sw = np.sqrt(w)[:, None]
+    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
+    R, s = _nearest_rotation_rows(At.T)
+    return WeakPerspectiveCamera(axis_angle_from_matrix(R), s, xm - s * R[:2] @ Xm)
+
+
 def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
                               refine: bool = False) -> WeakPerspectiveCamera:
     """Closed-form weak-perspective camera, e.g. as an initialisation.
@@ -204,12 +215,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     X, x, w = _correspondences(X, x, weights, 4, what)
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
-    Xm = np.average(X, axis=0, weights=w)
-    xm = np.average(x, axis=0, weights=w)
-    sw = np.sqrt(w)[:, None]
-    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
-    R, s = _nearest_rotation_rows(At.T)
-    cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, xm - s * R[:2] @ Xm)
+    cam = _weak_perspective_closed_form(X, x, w)
     if refine:
         cam, _ = _refine(cam, X, x, w)
     return cam
@@ -243,6 +249,123 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
         return cam.with_params(res.x), float(res.cost)
     except InputError:  # e.g. a negative scale or focal length: keep the start
         return cam, math.inf
+
+
+_LM_MAX_STEPS = 100  # Levenberg-Marquardt steps of one pinhole refinement
+_LM_FTOL = 1e-15  # relative decrease of the cost by an accepted step that ends a refinement
+_LM_PTOL = 1e-14  # relative decrease predicted by the Gauss-Newton model that ends it (rounding level)
+
+
+def _increment_rotation(d: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula ``exp([d]_x) = I + sin θ/θ [d]_x + (1 - cos θ)/θ² [d]_x²`` of a rotation
+    increment ``d`` (3,) (Taylor coefficients for θ < 1e-4)."""
+    th2 = float(d @ d)
+    if th2 < 1e-8:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    K = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+class _PinholePose:
+    """The state ``(R, t, f)`` of :func:`_refine_pinhole`: weighted residuals of
+    ``x = f (R X + t)_{xy} / (R X + t)_z + c`` and their Jacobian with respect to a rotation
+    increment ``exp([δ]_x) R``, ``t`` and (when estimated) ``f``."""
+
+    def __init__(self, R: np.ndarray, t: np.ndarray, f: float, X: np.ndarray, x: np.ndarray,
+                 sw: np.ndarray, c: np.ndarray):
+        self.R, self.t, self.f = R, t, f
+        self.Y = X @ R.T  # rotated points
+        self.Xc = self.Y + t
+        z = self.Xc[:, 2]
+        self.ok = bool(np.all(np.isfinite(self.Xc))) and bool(np.all(z != 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.q = self.Xc[:, :2] / z[:, None]  # normalised image coordinates
+            self.r = ((f * self.q + c - x) * sw).ravel()
+        self.cost = 0.5 * float(self.r @ self.r) if self.ok else math.inf
+        if not math.isfinite(self.cost):
+            self.ok, self.cost = False, math.inf
+
+    def jacobian(self, sw: np.ndarray, estimate_focal: bool) -> np.ndarray:
+        """``d r / d [δ, t(, f)]``, shape (2N, 6 or 7)."""
+        Y, Xc, q, f = self.Y, self.Xc, self.q, self.f
+        g = (f / Xc[:, 2])[:, None, None] * sw[:, :, None]  # (N, 1, 1)
+        D = np.zeros((len(Y), 2, 3))  # d x / d Xc
+        D[:, 0, 0] = 1.0
+        D[:, 1, 1] = 1.0
+        D[:, :, 2] = -q
+        D *= g
+        n = 7 if estimate_focal else 6
+        J = np.empty((len(Y), 2, n))
+        # d Xc / d δ = -[Y]_x: columns (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
+        J[:, :, 0] = D[:, :, 2] * Y[:, None, 1] - D[:, :, 1] * Y[:, None, 2]
+        J[:, :, 1] = D[:, :, 0] * Y[:, None, 2] - D[:, :, 2] * Y[:, None, 0]
+        J[:, :, 2] = D[:, :, 1] * Y[:, None, 0] - D[:, :, 0] * Y[:, None, 1]
+        J[:, :, 3:6] = D
+        if estimate_focal:
+            J[:, :, 6] = q * sw
+        return J.reshape(-1, n)
+
+
+def _focal_in_range(cam: PinholeCamera, f: float) -> float:
+    """An estimated focal length ``f`` clipped to ``cam.focal_range`` (unchanged without one)."""
+    if cam.estimate_focal and cam.focal_range is not None:
+        return min(max(f, cam.focal_range[0]), cam.focal_range[1])
+    return f
+
+
+def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x: np.ndarray,
+                    sw: np.ndarray) -> tuple[PinholeCamera | None, float]:
+    """Minimise ``1/2 sum_i w_i |project(X_i) - x_i|²`` over the pose (and an estimated focal length
+    within ``start.focal_range``) by Levenberg-Marquardt with the analytic Jacobian: the rotation is
+    updated as ``exp([δ]_x) R``, each step solves ``(H + μ diag H) Δ = -g`` and is taken if it lowers
+    the cost; ends when the predicted or actual decrease is below 1e-15 of the cost, or after 100 steps.
+
+    Returns
+    -------
+    camera, cost
+        None and inf when the start gives no finite cost.
+    """
+    c = start.principal_point
+    est_f = start.estimate_focal
+    s = state
+    if not s.ok:
+        return None, math.inf
+    mu = 1e-3
+    J = s.jacobian(sw, est_f)
+    for _step in range(_LM_MAX_STEPS):
+        H, g = J.T @ J, J.T @ s.r
+        # a focal length at a bound of its range that the gradient pushes outwards stays there
+        free = 6 if est_f and _focal_in_range(start, s.f - g[6]) == s.f else len(g)
+        d = np.zeros(len(g))
+        try:
+            d[:free] = -np.linalg.solve(H[:free, :free] + np.diag(mu * np.diag(H)[:free] + 1e-300), g[:free])
+        except np.linalg.LinAlgError:
+            break
+        pred = -float(g @ d) - 0.5 * float(d @ H @ d)  # the model's decrease by the free step
+        f = s.f
+        if est_f:  # the step clipped to the focal range
+            f = _focal_in_range(start, f + float(d[6]))
+        new = None
+        if f > 0 and np.all(np.isfinite(d)):
+            new = _PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
+        tiny = pred <= _LM_PTOL * s.cost
+        if new is not None and new.ok and new.cost < s.cost:
+            done = tiny or s.cost - new.cost <= _LM_FTOL * s.cost
+            s, mu = new, max(mu * 0.1, 1e-12)
+            if done:
+                break
+            J = s.jacobian(sw, est_f)
+        elif tiny or mu > 1e16:
+            break
+        else:
+            mu *= 10.0
+    else:  # no convergence in _LM_MAX_STEPS steps (e.g. running away to an orthographic limit)
+        return None, math.inf
+    cam = PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, est_f, start.focal_range)
+    return cam, s.cost
 
 
 def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
@@ -324,7 +447,9 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     # the focal length of the weak-perspective start: the known one, the DLT's, or the range's
     f_weak = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
     if f_weak is not None:
-        weak = estimate_weak_perspective(X, x, w)
+        # the DLT checked the points' spread already
+        weak = (_weak_perspective_closed_form(X, x, w) if dlt_error is None
+                else estimate_weak_perspective(X, x, w))
         tz = f_weak / weak.scale
         t_xy = (weak.t - c) / weak.scale
         starts.append(PinholeCamera(weak.rvec, np.array([t_xy[0], t_xy[1], tz]), f_weak, c,
@@ -335,8 +460,18 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     if not starts:
         raise dlt_error or InputError(f"{what}: no usable starting point")
 
+    if loss == "linear":
+        # the starts by their cost; the first whose refinement has all points in front wins
+        sw = np.sqrt(w)[:, None]
+        states = [_PinholePose(st.R, st.t, _focal_in_range(st, st.focal_length), X, x, sw, c)
+                  for st in starts]
+        for i in np.argsort([s0.cost for s0 in states], kind="stable"):
+            cam, _ = _refine_pinhole(starts[i], states[i], X, x, sw)
+            if cam is not None and np.all(cam.depth(X) > 0):
+                return cam
+        raise FitError(f"{what}: no pose with all points in front of the camera was found")
     best, best_cost = None, math.inf
-    for start in starts:
+    for start in starts:  # a robust loss: every start is refined, the lowest cost wins
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):
             best, best_cost = cam, cost
