@@ -352,6 +352,9 @@ def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x:
         if f > 0 and np.all(np.isfinite(d)):
             new = _PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
         tiny = pred <= _LM_PTOL * s.cost
+        if tiny and new is not None and new.ok and new.cost <= s.cost * (1 + 4 * _LM_PTOL):
+            s = new  # the last Gauss-Newton step, within rounding of the cost: a Newton polish
+            break
         if new is not None and new.ok and new.cost < s.cost:
             done = tiny or s.cost - new.cost <= _LM_FTOL * s.cost
             s, mu = new, max(mu * 0.1, 1e-12)
