@@ -171,15 +171,24 @@ def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:
     return R, float(sv.mean())
 
 
-def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> WeakPerspectiveCamera:
+def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray
+                                  ) -> tuple[np.ndarray, float, np.ndarray]:
     """The closed-form weak-perspective camera of :func:`estimate_weak_perspective` (H&Z Algorithm
-    7.2 and the nearest scaled rotation) for checked points."""
+    7.2 and the nearest scaled rotation) for checked points.
+
+    Returns
+    -------
+    R : ndarray (3, 3)
+    scale : float
+    t : ndarray (2,)
+        Pixels.
+    """
     Xm = np.average(X, axis=0, weights=w)
     xm = np.average(x, axis=0, weights=w)
     sw = np.sqrt(w)[:, None]
     At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
     R, s = _nearest_rotation_rows(At.T)
-    return WeakPerspectiveCamera(axis_angle_from_matrix(R), s, xm - s * R[:2] @ Xm)
+    return R, s, xm - s * R[:2] @ Xm
 
 
 def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
@@ -215,7 +224,8 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     X, x, w = _correspondences(X, x, weights, 4, what)
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
-    cam = _weak_perspective_closed_form(X, x, w)
+    R, s, t = _weak_perspective_closed_form(X, x, w)
+    cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
     if refine:
         cam, _ = _refine(cam, X, x, w)
     return cam
@@ -309,17 +319,18 @@ class _PinholePose:
         return J.reshape(-1, n)
 
 
-def _focal_in_range(cam: PinholeCamera, f: float) -> float:
-    """An estimated focal length ``f`` clipped to ``cam.focal_range`` (unchanged without one)."""
-    if cam.estimate_focal and cam.focal_range is not None:
-        return min(max(f, cam.focal_range[0]), cam.focal_range[1])
+def _focal_in_range(focal_range: tuple[float, float] | None, f: float) -> float:
+    """An estimated focal length ``f`` clipped to ``focal_range`` (unchanged without one)."""
+    if focal_range is not None:
+        return min(max(f, focal_range[0]), focal_range[1])
     return f
 
 
-def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x: np.ndarray,
-                    sw: np.ndarray) -> tuple[PinholeCamera | None, float]:
+def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.ndarray, c: np.ndarray,
+                    estimate_focal: bool, focal_range: tuple[float, float] | None
+                    ) -> tuple[PinholeCamera | None, float]:
     """Minimise ``1/2 sum_i w_i |project(X_i) - x_i|²`` over the pose (and an estimated focal length
-    within ``start.focal_range``) by Levenberg-Marquardt with the analytic Jacobian: the rotation is
+    within ``focal_range``) by Levenberg-Marquardt with the analytic Jacobian: the rotation is
     updated as ``exp([δ]_x) R``, each step solves ``(H + μ diag H) Δ = -g`` and is taken if it lowers
     the cost; ends when the predicted or actual decrease is below 1e-15 of the cost, or after 100 steps.
 
@@ -328,8 +339,7 @@ def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x:
     camera, cost
         None and inf when the start gives no finite cost.
     """
-    c = start.principal_point
-    est_f = start.estimate_focal
+    est_f = estimate_focal
     s = state
     if not s.ok:
         return None, math.inf
@@ -338,7 +348,7 @@ def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x:
     for _step in range(_LM_MAX_STEPS):
         H, g = J.T @ J, J.T @ s.r
         # a focal length at a bound of its range that the gradient pushes outwards stays there
-        free = 6 if est_f and _focal_in_range(start, s.f - g[6]) == s.f else len(g)
+        free = 6 if est_f and _focal_in_range(focal_range, s.f - g[6]) == s.f else len(g)
         d = np.zeros(len(g))
         try:
             d[:free] = -np.linalg.solve(H[:free, :free] + np.diag(mu * np.diag(H)[:free] + 1e-300), g[:free])
@@ -347,7 +357,7 @@ def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x:
         pred = -float(g @ d) - 0.5 * float(d @ H @ d)  # the model's decrease by the free step
         f = s.f
         if est_f:  # the step clipped to the focal range
-            f = _focal_in_range(start, f + float(d[6]))
+            f = _focal_in_range(focal_range, f + float(d[6]))
         new = None
         if f > 0 and np.all(np.isfinite(d)):
             new = _PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
@@ -367,7 +377,7 @@ def _refine_pinhole(start: PinholeCamera, state: _PinholePose, X: np.ndarray, x:
             mu *= 10.0
     else:  # no convergence in _LM_MAX_STEPS steps (e.g. running away to an orthographic limit)
         return None, math.inf
-    cam = PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, est_f, start.focal_range)
+    cam = PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, est_f, focal_range)
     return cam, s.cost
 
 
@@ -426,7 +436,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     c = _frozen_array(principal_point, (2,), "principal_point")
     f0 = None if estimate_focal else _positive(focal_length, "focal_length")
 
-    starts: list[PinholeCamera] = []
+    starts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (R, t, f)
     dlt_error: InputError | None = None
     try:
         K, R, t = decompose_projective(estimate_projective_dlt(X, x, w))
@@ -437,8 +447,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
             f_start = f0
         if f_start is not None:
             C = -R.T @ t
-            starts.append(PinholeCamera(axis_angle_from_matrix(R), -R @ C, f_start, c,
-                                        estimate_focal, focal_range))
+            starts.append((R, -R @ C, f_start))
     except InputError as e:
         dlt_error = e
     if f0 is None and not starts and focal_range is not None:
@@ -448,33 +457,31 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     else:
         f0_range = None
     # the focal length of the weak-perspective start: the known one, the DLT's, or the range's
-    f_weak = f0 if f0 is not None else (starts[0].focal_length if starts else f0_range)
+    f_weak = f0 if f0 is not None else (starts[0][2] if starts else f0_range)
     if f_weak is not None:
-        # the DLT checked the points' spread already
-        weak = (_weak_perspective_closed_form(X, x, w) if dlt_error is None
-                else estimate_weak_perspective(X, x, w))
-        tz = f_weak / weak.scale
-        t_xy = (weak.t - c) / weak.scale
-        starts.append(PinholeCamera(weak.rvec, np.array([t_xy[0], t_xy[1], tz]), f_weak, c,
-                                    estimate_focal, focal_range))
+        if dlt_error is not None:  # else the DLT checked the points' spread already
+            _check_spread(X, w, "weak-perspective estimate", 3)
+            _check_spread(x, w, "weak-perspective estimate", 2)
+        R_weak, s_weak, t_weak = _weak_perspective_closed_form(X, x, w)
+        t_xy = (t_weak - c) / s_weak
+        starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
     if initial is not None:
-        starts.append(PinholeCamera(initial.rvec, initial.t, initial.focal_length, c,
-                                    estimate_focal, focal_range))
+        starts.append((initial.R, np.asarray(initial.t, dtype=float), initial.focal_length))
     if not starts:
         raise dlt_error or InputError(f"{what}: no usable starting point")
 
     if loss == "linear":
         # the starts by their cost; the first whose refinement has all points in front wins
         sw = np.sqrt(w)[:, None]
-        states = [_PinholePose(st.R, st.t, _focal_in_range(st, st.focal_length), X, x, sw, c)
-                  for st in starts]
+        states = [_PinholePose(R0, t0, _focal_in_range(focal_range, f), X, x, sw, c) for R0, t0, f in starts]
         for i in np.argsort([s0.cost for s0 in states], kind="stable"):
-            cam, _ = _refine_pinhole(starts[i], states[i], X, x, sw)
+            cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):
                 return cam
         raise FitError(f"{what}: no pose with all points in front of the camera was found")
     best, best_cost = None, math.inf
-    for start in starts:  # a robust loss: every start is refined, the lowest cost wins
+    for R0, t0, f in starts:  # a robust loss: every start is refined, the lowest cost wins
+        start = PinholeCamera(axis_angle_from_matrix(R0), t0, f, c, estimate_focal, focal_range)
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):
             best, best_cost = cam, cost
