@@ -802,3 +802,58 @@ def test_skew_is_the_cross_product():
     v, u = RNG.normal(size=(4, 3)), RNG.normal(size=(4, 3))
     np.testing.assert_allclose(np.einsum("nij,nj->ni", skew(v), u), np.cross(v, u), atol=1e-14)
     np.testing.assert_array_equal(skew([1.0, 2.0, 3.0]), [[0, -3, 2], [3, 0, -1], [-2, 1, 0]])
+
+
+# --- the pinhole pose by Levenberg-Marquardt --------------------------------------------------
+
+def _pinhole_gradient(cam, X, x):
+    """``J^T r`` of ``1/2 |project(X) - x|²`` over ``cam.params`` and the cost."""
+    r = (cam.project(X) - x).ravel()
+    J = cam.jacobian_params(X).reshape(r.size, -1)
+    return J.T @ r, 0.5 * float(r @ r)
+
+
+@pytest.mark.parametrize("estimate_focal", [False, True])
+def test_pinhole_estimate_is_the_least_squares_optimum(estimate_focal):
+    """Noisy points: the estimate is a stationary point of the reprojection error (Eq. of the
+    squared error's gradient J^T r = 0) and equals scipy's tightly converged least squares."""
+    import scipy.optimize
+
+    cam = PinholeCamera.for_image(pose_rvec(25, -10, 4), [0.05, -0.1, 4.0], 800.0, 640, 480)
+    X, x = exact_points(cam, 40)
+    x = x + np.random.default_rng(11).normal(0, 2.0, x.shape)
+    est = estimate_pinhole(X, x, None if estimate_focal else 800.0, cam.principal_point)
+    assert est.estimate_focal == estimate_focal
+    g, cost = _pinhole_gradient(est, X, x)
+    assert cost > 10.0  # a noisy fit, not an exact one
+    J = est.jacobian_params(X).reshape(-1, est.n_params)
+    # the gradient in units of each parameter's own curvature is at rounding level
+    assert np.all(np.abs(g) / np.linalg.norm(J, axis=0) < 1e-9 * math.sqrt(cost))
+
+    def fun(p):
+        return (est.with_params(p).project(X) - x).ravel()
+
+    ref = scipy.optimize.least_squares(fun, est.params + 1e-3, jac=lambda p: est.with_params(p).jacobian_params(X)
+                                       .reshape(-1, est.n_params), xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    np.testing.assert_allclose(est.params, ref.x, rtol=1e-7, atol=1e-9)
+    assert est.depth(X).min() > 0
+
+
+def test_pinhole_estimate_best_start_and_robust_loss():
+    """A far-off ``initial`` start does not change the optimum; a Huber loss (scipy) down-weights a
+    gross outlier that pulls the squared-error pose away."""
+    cam = PinholeCamera.for_image(pose_rvec(-30, 5, 10), [0.0, 0.05, 5.0], 700.0, 640, 480)
+    X, x = exact_points(cam, 30)
+    x = x + np.random.default_rng(5).normal(0, 0.5, x.shape)
+    plain = estimate_pinhole(X, x, 700.0, cam.principal_point)
+    far = PinholeCamera(pose_rvec(60, 40, -30), [1.0, -1.0, 50.0], 700.0, cam.principal_point)
+    with_initial = estimate_pinhole(X, x, 700.0, cam.principal_point, initial=far)
+    np.testing.assert_allclose(with_initial.params, plain.params, rtol=1e-12, atol=1e-12)
+    bad = x.copy()
+    bad[0] += [150.0, -120.0]
+    linear = estimate_pinhole(X, bad, 700.0, cam.principal_point)
+    huber = estimate_pinhole(X, bad, 700.0, cam.principal_point, loss="huber", f_scale=2.0)
+    err_linear = np.abs(linear.params - cam.params).max()
+    err_huber = np.abs(huber.params - cam.params).max()
+    assert err_huber < 0.2 * err_linear
+
