@@ -332,12 +332,15 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
     """Minimise ``1/2 sum_i w_i |project(X_i) - x_i|²`` over the pose (and an estimated focal length
     within ``focal_range``) by Levenberg-Marquardt with the analytic Jacobian: the rotation is
     updated as ``exp([δ]_x) R``, each step solves ``(H + μ diag H) Δ = -g`` and is taken if it lowers
-    the cost; ends when the predicted or actual decrease is below 1e-15 of the cost, or after 100 steps.
+    the cost; it ends when the decrease predicted by the Gauss-Newton model is below 1e-14 of the cost
+    (taking that last step when it is within rounding) or an accepted step lowers the cost by less than
+    1e-15 relative. A refinement that has not ended after 100 steps (e.g. one running away towards an
+    orthographic limit) gives no camera.
 
     Returns
     -------
     camera, cost
-        None and inf when the start gives no finite cost.
+        None and inf when the start gives no finite cost or the refinement does not converge.
     """
     est_f = estimate_focal
     s = state
@@ -388,11 +391,13 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     """Pinhole pose (and optionally focal length) minimising the reprojection error.
 
     Minimises ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of it) over
-    ``[rvec, t]`` (+ ``f`` when ``focal_length`` is None) with
-    :func:`scipy.optimize.least_squares` and the analytic Jacobian. Starts are (a) the
-    normalised DLT decomposed into ``R`` and camera centre (:func:`estimate_projective_dlt`),
-    (b) the closed-form weak-perspective camera lifted to depth ``f / s``, and (c) ``initial``
-    if given; the solution with the lowest cost that has all points in front wins.
+    ``[rvec, t]`` (+ ``f`` when ``focal_length`` is None) with the analytic Jacobian. Starts are
+    (a) the normalised DLT decomposed into ``R`` and camera centre
+    (:func:`estimate_projective_dlt`), (b) the closed-form weak-perspective camera lifted to
+    depth ``f / s``, and (c) ``initial`` if given. For the squared error, the starts are ranked
+    by their cost and refined by Levenberg-Marquardt in that order (:func:`_refine_pinhole`);
+    the first that converges with all points in front wins. A robust ``loss`` refines every
+    start by :func:`scipy.optimize.least_squares`; the lowest cost with all points in front wins.
 
     Parameters
     ----------
@@ -409,7 +414,8 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     initial : PinholeCamera, optional
         An extra starting point.
     loss, f_scale
-        Passed to :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, pixels).
+        ``"linear"`` (squared error), or a robust loss passed to
+        :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, with ``f_scale`` in pixels).
     focal_range : (float, float), optional
         Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
         undetermined and it would run towards infinity. Ignored for a known focal length.
