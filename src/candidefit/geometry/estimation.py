@@ -396,8 +396,10 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     (:func:`estimate_projective_dlt`), (b) the closed-form weak-perspective camera lifted to
     depth ``f / s``, and (c) ``initial`` if given. For the squared error, the starts are ranked
     by their cost and refined by Levenberg-Marquardt in that order (:func:`_refine_pinhole`);
-    the first that converges with all points in front wins. A robust ``loss`` refines every
-    start by :func:`scipy.optimize.least_squares`; the lowest cost with all points in front wins.
+    the first that converges with all points in front wins. A robust ``loss``, or a degenerate
+    configuration where no start converges in front (e.g. one running away towards an orthographic
+    limit), refines every start by :func:`scipy.optimize.least_squares` (bounded trust region);
+    the lowest cost with all points in front wins.
 
     Parameters
     ----------
@@ -484,9 +486,9 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
             cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):
                 return cam
-        raise FitError(f"{what}: no pose with all points in front of the camera was found")
+        # none converged in front (a degenerate configuration): the bounded trust region below
     best, best_cost = None, math.inf
-    for R0, t0, f in starts:  # a robust loss: every start is refined, the lowest cost wins
+    for R0, t0, f in starts:  # every start is refined, the lowest cost in front wins
         start = PinholeCamera(axis_angle_from_matrix(R0), t0, f, c, estimate_focal, focal_range)
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):
