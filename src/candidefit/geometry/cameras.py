@@ -52,6 +52,7 @@ import scipy.linalg
 import scipy.optimize
 
 from candidefit.errors import InputError
+from candidefit.geometry.kernels import linearize_points, project_points
 from candidefit.geometry.rotations import (
     axis_angle_from_matrix,
     euler_from_rotation,
@@ -1003,33 +1004,24 @@ class ProjectiveCamera(_CameraBase):
         P.setflags(write=False)
         return _unchecked(type(self), P=P)
 
-    def _homogeneous(self, X: np.ndarray):
-        Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
-        q = Xh @ self.P.T  # (..., N, 3)
-        return Xh, q[..., :2] / q[..., 2:3], q[..., 2]
-
     def project(self, X: Any) -> np.ndarray:
-        """Project points (..., N, 3) to pixels (..., N, 2)."""
-        return self._homogeneous(_points(X))[1]
+        """Project points (..., N, 3) to pixels (..., N, 2) (the compiled
+        :func:`candidefit.geometry.kernels.project_points`)."""
+        X = _points(X)
+        x = project_points(self.P, np.ascontiguousarray(X.reshape(-1, 3)))
+        return x.reshape(X.shape[:-1] + (2,))
 
     def jacobian_params(self, X: Any) -> np.ndarray:
         """``d x / d vec(P)`` (row-major), shape (..., N, 2, 12)."""
-        Xh, x, w = self._homogeneous(_points(X))
-        Xw = Xh / w[..., None]
-        J = np.zeros(Xh.shape[:-1] + (2, 12))
-        J[..., 0, 0:4] = Xw
-        J[..., 1, 4:8] = Xw
-        J[..., 8:12] = -x[..., :, None] * Xw[..., None, :]
-        return J
+        return self.linearize(X)[2]
 
     def jacobian_points(self, X: Any) -> np.ndarray:
         """``d x / d X``, shape (..., N, 2, 3)."""
-        Xh, x, w = self._homogeneous(_points(X))
-        M = self.P[:, :3]
-        return (M[:2] - x[..., :, None] * M[2]) / w[..., None, None]
+        return self.linearize(X)[1]
 
     def linearize(self, X: Any):
-        """Projections and both Jacobians at once (one homogeneous pass).
+        """Projections and both Jacobians at once (one homogeneous pass, the compiled
+        :func:`candidefit.geometry.kernels.linearize_points`).
 
         Returns
         -------
@@ -1037,16 +1029,10 @@ class ProjectiveCamera(_CameraBase):
         J_points : ndarray (..., N, 2, 3)
         J_params : ndarray (..., N, 2, 12)
         """
-        Xh, x, w = self._homogeneous(_points(X))
-        M = self.P[:, :3]
-        winv = 1.0 / w[..., None]
-        Jx = (M[:2] - x[..., :, None] * M[2]) * winv[..., None]
-        Xw = Xh * winv
-        Jp = np.zeros(Xh.shape[:-1] + (2, 12))
-        Jp[..., 0, 0:4] = Xw
-        Jp[..., 1, 4:8] = Xw
-        Jp[..., 8:12] = -x[..., :, None] * Xw[..., None, :]
-        return x, Jx, Jp
+        X = _points(X)
+        lead = X.shape[:-1]
+        x, Jx, Jp = linearize_points(self.P, np.ascontiguousarray(X.reshape(-1, 3)))
+        return x.reshape(lead + (2,)), Jx.reshape(lead + (2, 3)), Jp.reshape(lead + (2, 12))
 
     def pose_dict(self) -> dict:
         """JSON-able: the matrix and, for a finite camera (left 3x3 block invertible), its

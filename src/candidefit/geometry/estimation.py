@@ -21,6 +21,7 @@ from candidefit.geometry.cameras import (
     _positive,
     decompose_projective,
 )
+from candidefit.geometry.kernels import dlt
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
 __all__ = [
@@ -78,20 +79,6 @@ def _check_spread(X: np.ndarray, w: np.ndarray, what: str, dims: int) -> None:
         raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
 
 
-def _normaliser(Y: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid to 0 and the mean
-    distance to sqrt(dim)."""
-    d = Y.shape[1]
-    wsum = w.sum()
-    c = (w @ Y) / wsum
-    mean_dist = (w @ np.sqrt(np.einsum("ij,ij->i", Y - c, Y - c))) / wsum
-    s = math.sqrt(d) / mean_dist
-    T = np.eye(d + 1)
-    T[:d, :d] *= s
-    T[:d, d] = -s * c
-    return T
-
-
 def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
     """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
 
@@ -133,34 +120,12 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     else:
         X, x = np.asarray(X, dtype=float), np.asarray(x, dtype=float)
         w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
-    U = _normaliser(X, w)
-    T = _normaliser(x, w)
-    n = len(X)
-    A = np.zeros((2 * n, 12))
-    Xh = A[:n, 0:4]  # rows u: [Xh, 0, -u Xh]; rows v: [0, Xh, -v Xh]
-    Xh[:, :3] = X * U[0, 0] + U[:3, 3]
-    Xh[:, 3] = 1.0
-    A[n:, 4:8] = Xh
-    xn = x * T[0, 0] + T[:2, 2]
-    A[:n, 8:12] = -xn[:, :1] * Xh
-    A[n:, 8:12] = -xn[:, 1:] * Xh
-    if weights is not None:
-        sw = np.sqrt(w)
-        A *= np.concatenate([sw, sw])[:, None]
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s[-2] < _NULLSPACE_TOL * s[0]:
+    P, ok = dlt(np.ascontiguousarray(X), np.ascontiguousarray(x), np.ascontiguousarray(w), weights is not None,
+              _NULLSPACE_TOL)
+    if not ok:
         raise InputError(f"{what}: the correspondences do not determine a unique camera "
                          "(degenerate configuration)")
-    Pn = Vt[-1].reshape(3, 4)
-    P = np.linalg.solve(T, Pn @ U)
-    n3 = np.linalg.norm(P[2, :3])
-    P = P / (n3 if n3 > 1e-12 * np.linalg.norm(P) else np.linalg.norm(P))
-    det = np.linalg.det(P[:, :3])
-    if abs(det) > 1e-12:
-        sign = np.sign(det)
-    else:  # affine-like: make the points' homogeneous coordinate positive
-        sign = np.sign(np.mean(np.column_stack([X, np.ones(len(X))]) @ P[2])) or 1.0
-    return P * sign
+    return P
 
 
 def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:

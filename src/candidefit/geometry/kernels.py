@@ -1,0 +1,165 @@
+"""Compiled kernels (numba) of the projective camera: projection, its Jacobians and the
+normalised DLT.
+
+These are the only implementation of :meth:`ProjectiveCamera.project
+<candidefit.geometry.cameras.ProjectiveCamera.project>`, :meth:`~candidefit.geometry.cameras.ProjectiveCamera.linearize`
+and :func:`candidefit.geometry.estimation.estimate_projective_dlt`; the methods there check the
+input and call them. Every kernel is compiled at its first call and cached on disk
+(``cache=True``: next to this file, or in numba's per-user cache directory when the package
+directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it
+instead of compiling. tests/test_kernels.py checks each against its plain formula.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["project_points", "linearize_points", "dlt"]
+
+
+@njit(cache=True, nogil=True)
+def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``x = (P[:2]·[X; 1]) / (P[2]·[X; 1])`` (H&Z Eq. 6.11) for points X (N, 3); returns (N, 2)."""
+    n = X.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        X0, X1, X2 = X[i, 0], X[i, 1], X[i, 2]
+        q0 = P[0, 0] * X0 + P[0, 1] * X1 + P[0, 2] * X2 + P[0, 3]
+        q1 = P[1, 0] * X0 + P[1, 1] * X1 + P[1, 2] * X2 + P[1, 3]
+        w = P[2, 0] * X0 + P[2, 1] * X1 + P[2, 2] * X2 + P[2, 3]
+        out[i, 0] = q0 / w
+        out[i, 1] = q1 / w
+    return out
+
+
+@njit(cache=True, nogil=True)
+def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """Projections (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
+    (``M = P[:, :3]``) and ``∂x/∂vec(P)`` (row-major: ``[X̃/w, 0, −x X̃/w]`` and
+    ``[0, X̃/w, −y X̃/w]``, ``X̃ = [X; 1]``).
+
+    Parameters
+    ----------
+    P : ndarray (3, 4)
+    X : ndarray (N, 3)
+
+    Returns
+    -------
+    x : ndarray (N, 2)
+    J_points : ndarray (N, 2, 3)
+    J_params : ndarray (N, 2, 12)
+    """
+    n = X.shape[0]
+    x = np.empty((n, 2))
+    Jx = np.empty((n, 2, 3))
+    Jp = np.zeros((n, 2, 12))
+    Xh = np.empty(4)
+    for i in range(n):
+        Xh[0], Xh[1], Xh[2], Xh[3] = X[i, 0], X[i, 1], X[i, 2], 1.0
+        q0 = P[0, 0] * Xh[0] + P[0, 1] * Xh[1] + P[0, 2] * Xh[2] + P[0, 3]
+        q1 = P[1, 0] * Xh[0] + P[1, 1] * Xh[1] + P[1, 2] * Xh[2] + P[1, 3]
+        w = P[2, 0] * Xh[0] + P[2, 1] * Xh[1] + P[2, 2] * Xh[2] + P[2, 3]
+        u = q0 / w
+        v = q1 / w
+        x[i, 0] = u
+        x[i, 1] = v
+        winv = 1.0 / w
+        for b in range(3):
+            Jx[i, 0, b] = (P[0, b] - u * P[2, b]) * winv
+            Jx[i, 1, b] = (P[1, b] - v * P[2, b]) * winv
+        for b in range(4):
+            xw = Xh[b] * winv
+            Jp[i, 0, b] = xw
+            Jp[i, 1, 4 + b] = xw
+            Jp[i, 0, 8 + b] = -u * xw
+            Jp[i, 1, 8 + b] = -v * xw
+    return x, Jx, Jp
+
+
+@njit(cache=True, nogil=True)
+def _normaliser(Y, w):  # pragma: no cover - compiled
+    """Isotropic similarity (H&Z §4.4.4): the weighted centroid to 0, the mean distance to sqrt(dim).
+    (The sums are BLAS dot products, as NumPy's ``w @ Y`` takes them: the same digits.)"""
+    n, d = Y.shape
+    wsum = np.sum(w)
+    c = np.dot(w, Y) / wsum
+    dist = np.empty(n)
+    for i in range(n):
+        s2 = 0.0
+        for k in range(d):
+            s2 += (Y[i, k] - c[k]) * (Y[i, k] - c[k])
+        dist[i] = math.sqrt(s2)
+    s = math.sqrt(d) / (np.dot(w, dist) / wsum)
+    T = np.eye(d + 1)
+    for k in range(d):
+        T[k, k] = s
+        T[k, d] = -s * c[k]
+    return T
+
+
+@njit(cache=True, nogil=True)
+def dlt(X, x, w, weighted, nullspace_tol):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The normalised DLT (H&Z Algorithm 7.1): both point sets normalised isotropically, the
+    homogeneous system ``A p = 0`` (two rows per point, each weighted by ``√w``) solved by SVD,
+    the normalisation undone; scaled so that ``|P[2, :3]| = 1`` and ``det P[:, :3] > 0``.
+
+    Parameters
+    ----------
+    X : ndarray (N, 3)
+    x : ndarray (N, 2)
+    w : ndarray (N,)
+        Non-negative weights of the squared algebraic residuals.
+    weighted : bool
+        Whether to apply ``w`` to the rows (False: all ones, the rows as they are).
+    nullspace_tol : float
+        The solution is refused when the second-smallest singular value of ``A`` is below
+        this fraction of the largest.
+
+    Returns
+    -------
+    P : ndarray (3, 4)
+    ok : bool
+        False when the solution is not unique (then P is meaningless).
+    """
+    n = X.shape[0]
+    U = _normaliser(X, w)
+    T = _normaliser(x, w)
+    A = np.zeros((2 * n, 12))
+    for i in range(n):
+        for k in range(3):
+            A[i, k] = X[i, k] * U[0, 0] + U[k, 3]
+        A[i, 3] = 1.0
+        xn0 = x[i, 0] * T[0, 0] + T[0, 2]
+        xn1 = x[i, 1] * T[0, 0] + T[1, 2]
+        for k in range(4):
+            A[n + i, 4 + k] = A[i, k]
+            A[i, 8 + k] = -xn0 * A[i, k]
+            A[n + i, 8 + k] = -xn1 * A[i, k]
+    if weighted:
+        for i in range(n):
+            sw = math.sqrt(w[i])
+            for k in range(12):
+                A[i, k] *= sw
+                A[n + i, k] *= sw
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if s[s.size - 2] < nullspace_tol * s[0]:
+        return np.zeros((3, 4)), False
+    Pn = np.ascontiguousarray(Vt[Vt.shape[0] - 1]).reshape(3, 4)
+    P = np.linalg.solve(T, np.dot(Pn, U))
+    p2 = np.ascontiguousarray(P[2, :3])
+    n3 = math.sqrt(np.dot(p2, p2))
+    pf = P.ravel()
+    nP = math.sqrt(np.dot(pf, pf))
+    P = P / (n3 if n3 > 1e-12 * nP else nP)
+    det = np.linalg.det(np.ascontiguousarray(P[:, :3]))
+    if abs(det) > 1e-12:
+        sign = 1.0 if det > 0 else -1.0
+    else:  # affine-like: make the points' homogeneous coordinate positive
+        m = 0.0
+        for i in range(n):
+            m += X[i, 0] * P[2, 0] + X[i, 1] * P[2, 1] + X[i, 2] * P[2, 2] + P[2, 3]
+        sign = -1.0 if m < 0 else 1.0
+    return P * sign, True
