@@ -81,21 +81,25 @@ def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.p
 
 @njit(cache=True, nogil=True)
 def _normaliser(Y, w):  # pragma: no cover - compiled
-    """Isotropic similarity (H&Z §4.4.4): the weighted centroid to 0, the mean distance to sqrt(dim).
-    (The sums are BLAS dot products, as NumPy's ``w @ Y`` takes them: the same digits.)"""
+    """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid of Y (N, 2 or 3) to 0 and
+    the mean distance to sqrt(dim). The sums are taken in NumPy's order (``w @ Y`` a BLAS
+    product, ``einsum`` adding the squares of x and z first), so the digits are those of the
+    NumPy formula it replaced."""
     n, d = Y.shape
     wsum = np.sum(w)
     c = np.dot(w, Y) / wsum
     dist = np.empty(n)
     for i in range(n):
-        s2 = 0.0
-        for k in range(d):
-            s2 += (Y[i, k] - c[k]) * (Y[i, k] - c[k])
-        dist[i] = math.sqrt(s2)
+        if d == 3:
+            a0, a1, a2 = Y[i, 0] - c[0], Y[i, 1] - c[1], Y[i, 2] - c[2]
+            dist[i] = math.sqrt((a0 * a0 + a2 * a2) + a1 * a1)
+        else:
+            a0, a1 = Y[i, 0] - c[0], Y[i, 1] - c[1]
+            dist[i] = math.sqrt(a0 * a0 + a1 * a1)
     s = math.sqrt(d) / (np.dot(w, dist) / wsum)
     T = np.eye(d + 1)
     for k in range(d):
-        T[k, k] = s
+        T[k, k] *= s
         T[k, d] = -s * c[k]
     return T
 
