@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from candidefit.fit.kernels import interpolate_rows, match_contour, outline_points
 from candidefit.model.candide import CandideModel
 
 if TYPE_CHECKING:
@@ -37,24 +38,13 @@ class _Corr:
         return _Corr(self.i0.copy(), self.i1.copy(), self.t.copy())
 
     def points_and_basis(self, setup: FitSetup, p: np.ndarray):
-        """Model points X (n, 3) at parameters p and their basis B_I (n, 3, K): X = X̄ + B_I·p."""
-        w0 = (1.0 - self.t)[:, None, None]
-        w1 = self.t[:, None, None]
-        B = w0 * setup.basis[self.i0] + w1 * setup.basis[self.i1]
-        Xbar = w0[:, :, 0] * setup.model.vertices[self.i0] + w1[:, :, 0] * setup.model.vertices[self.i1]
-        return Xbar + B @ p, B
-
-
-def _point_to_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray):
-    """Nearest point of each segment (a_j, b_j) to each query q_i: distances² (Q, E) and t (Q, E)."""
-    ab = b - a  # (E, 2)
-    denom = np.maximum(ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-12)
-    dx = q[:, 0:1] - a[None, :, 0]  # (Q, E)
-    dy = q[:, 1:2] - a[None, :, 1]
-    t = np.clip((dx * ab[:, 0] + dy * ab[:, 1]) / denom, 0.0, 1.0)
-    ex = dx - t * ab[:, 0]
-    ey = dy - t * ab[:, 1]
-    return ex * ex + ey * ey, t
+        """Model points X (n, 3) at parameters p and their basis B_I (n, 3, K): X = X̄ + B_I·p
+        (:func:`candidefit.fit.kernels.interpolate_rows`)."""
+        n = self.i0.size
+        X, B = np.empty((n, 3)), np.empty((n, 3, setup.basis.shape[2]))
+        interpolate_rows(np.arange(n), self.i0, self.i1, self.t, setup.model.vertices, setup.basis,
+                         np.ascontiguousarray(p, dtype=float), X, B)
+        return X, B
 
 
 def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: np.ndarray, vertex_indices: np.ndarray,
@@ -89,25 +79,19 @@ def projected_outline(setup: FitSetup, camera, p: np.ndarray):
         The projected outline vertices, pixels.
     """
     idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
-    return idx, ov, E, allowed, camera.project(v_bar_o + basis_o @ p)
+    return idx, ov, E, allowed, camera.project(outline_points(v_bar_o, basis_o, np.ascontiguousarray(p, dtype=float)))
 
 
 def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Dynamic contour: match each jaw-line point to the nearest point of the projected outline
-    (point-to-segment over the outline edges on its side of the face), as eos does.
+    (point-to-segment over the outline edges on its side of the face, as eos does; the compiled
+    :func:`candidefit.fit.kernels.match_contour`).
 
     Returns the indices of the correspondences that were updated."""
     if setup.contour_candidates[0].size == 0:
         return setup.contour_candidates[0]
     idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
-    d2, t = _point_to_segments(f[idx], x2[E[:, 0]], x2[E[:, 1]])
-    d2 = np.where(allowed, d2, np.inf)
-    best = np.argmin(d2, axis=1)
-    i0, i1, tb = ov[E[best, 0]], ov[E[best, 1]], t[np.arange(idx.size), best]
-    moved = (i0 != corr.i0[idx]) | (i1 != corr.i1[idx]) | (np.abs(tb - corr.t[idx]) > 1e-9)
-    idx = idx[moved]
-    corr.i0[idx], corr.i1[idx], corr.t[idx] = i0[moved], i1[moved], tb[moved]
-    return idx
+    return match_contour(np.ascontiguousarray(f[idx]), x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t)
 
 
 def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray) -> np.ndarray:

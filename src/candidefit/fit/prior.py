@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from candidefit.geometry.rotations import skew
+from candidefit.fit.kernels import prior_value
 
 __all__ = [
     "triangle_normals",
@@ -39,7 +39,6 @@ __all__ = [
     "NormalsHingePrior",
     "PRIORS",
     "make_prior",
-    "normal_jacobian",
     "unit_normals_from_edges",
 ]
 
@@ -163,15 +162,6 @@ class TopologyPrior:
         """``g`` at parameters ``p`` (Eq. 9)."""
         return self._normals.value(*self.edges(p))
 
-    def residuals_and_jacobian(self, p: np.ndarray, subset=None):
-        """Residuals (3T,) and their Jacobian (3T, |U|) with respect to ``p[subset]`` (Eq. 9):
-        :meth:`NormalsPrior.linearise`, the code the solver runs, over all triangles."""
-        e1, e2 = self.edges(p)
-        de1 = self.de1 if subset is None else self.de1[subset]
-        de2 = self.de2 if subset is None else self.de2[subset]
-        de12_t = np.concatenate([de1, de2], axis=2).transpose(1, 2, 0)  # (T, 6, |U|)
-        return self._normals.linearise(e1, e2, np.arange(len(self.triangles)), de12_t)
-
     @property
     def _areas(self) -> np.ndarray:
         """:attr:`area_bar`, or unit areas (every triangle weighted alike) when it is None."""
@@ -200,38 +190,17 @@ def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
     return c / nrm[:, None], nrm
 
 
-def normal_jacobian(e1: np.ndarray, e2: np.ndarray, de12_t: np.ndarray):
-    """Unit normals and their derivatives ``∂n/∂p`` per triangle.
-
-    ``∂n/∂p = (I − nnᵀ)/‖c‖ · (−[e2]ₓ ∂e1/∂p + [e1]ₓ ∂e2/∂p)``, ``c = e1 × e2``.
-
-    Parameters
-    ----------
-    e1, e2 : ndarray (T, 3)
-        Edges of the deformed triangles.
-    de12_t : ndarray (T, 6, F)
-        ``[∂e1/∂p; ∂e2/∂p]`` per triangle and parameter.
-
-    Returns
-    -------
-    n : ndarray (T, 3)
-    dn : ndarray (T, 3, F)
-    """
-    n, nrm = unit_normals_from_edges(e1, e2)
-    Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
-    K = np.empty((e1.shape[0], 3, 6))  # [−[e2]ₓ | [e1]ₓ]
-    K[:, :, :3] = -skew(e2)
-    K[:, :, 3:] = skew(e1)
-    return n, (Pn @ K) @ de12_t
-
-
 class PriorTerm:
     """A topology prior ``g(T̂) = ‖r(T̂)‖²`` over the deformed triangles, as least-squares
     residuals ``r`` with their analytic Jacobian, for the Gauss–Newton solver of Eq. 10.
 
-    Subclasses implement :meth:`residuals` and :meth:`linearise`; the fold count
-    (``e_flip``, Eq. of :func:`e_flip`) is common to all. Triangles are given by their edges
-    ``e1, e2`` (T, 3) (of ``v̂ = v̄ + S·s + A·a``); ``tri`` selects a subset of them.
+    Every term is one of a family: per triangle ``k``, the residuals ``w_k·(n̂_k − n̄_k)`` (3)
+    and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (1), given by :attr:`weights` ``(w, w_h, cos θ₀)``;
+    the solver's compiled kernels (:mod:`candidefit.fit.kernels`) take the value, the
+    Jacobian ``∂r/∂p`` (through ``∂n̂_k/∂p``) and the normal equations from them. Subclasses
+    set :attr:`weights` and write their residuals in :meth:`residuals` (the plain formula);
+    the fold count (``e_flip``, Eq. of :func:`e_flip`) is common to all. Triangles are given
+    by their edges ``e1, e2`` (T, 3) (of ``v̂ = v̄ + S·s + A·a``); ``tri`` selects a subset.
 
     Attributes
     ----------
@@ -239,6 +208,8 @@ class PriorTerm:
         Neutral unit normals ``n(T̄_k)``.
     area_bar : ndarray (T,)
         Neutral triangle areas.
+    weights : (ndarray (T,), float, float)
+        ``(w, w_h, cos θ₀)`` of the residual family.
     """
 
     name = ""
@@ -246,22 +217,19 @@ class PriorTerm:
     parameters: tuple[str, ...] = ()
 
     def __init__(self, n_bar: np.ndarray, area_bar: np.ndarray):
-        self.n_bar = np.asarray(n_bar, dtype=float)
+        self.n_bar = np.ascontiguousarray(n_bar, dtype=float)
         self.area_bar = np.asarray(area_bar, dtype=float)
+        self.weights: tuple[np.ndarray, float, float] = (np.ones(len(self.n_bar)), 0.0, 0.0)
 
     def residuals(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray | None = None) -> np.ndarray:
         """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``."""
         raise NotImplementedError
 
-    def linearise(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray, de12_t: np.ndarray):
-        """Residuals ``r`` of the triangles ``tri`` and their Jacobian ``∂r/∂p`` (len(r), F),
-        given the edge derivatives ``de12_t`` (len(tri), 6, F)."""
-        raise NotImplementedError
-
     def value(self, e1: np.ndarray, e2: np.ndarray) -> float:
-        """``g = ‖r‖²`` over all triangles."""
-        r = self.residuals(e1, e2)
-        return float(r @ r)
+        """``g = ‖r‖²`` over all triangles (the compiled :func:`candidefit.fit.kernels.prior_value`)."""
+        w, w_h, cos0 = self.weights
+        return float(prior_value(np.ascontiguousarray(e1, dtype=float), np.ascontiguousarray(e2, dtype=float),
+                                 self.n_bar, w, w_h, cos0))
 
     def n_flipped(self, e1: np.ndarray, e2: np.ndarray) -> int:
         """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°)."""
@@ -276,18 +244,13 @@ class PriorTerm:
 
 class NormalsPrior(PriorTerm):
     """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``, residuals ``r_k = n̂_k − n̄_k``
-    (3 per triangle), Jacobian ``∂n̂_k/∂p`` (:func:`normal_jacobian`)."""
+    (3 per triangle), Jacobian ``∂n̂_k/∂p``; :attr:`weights` ``(1, 0, 0)``."""
 
     name = "normals"
 
     def residuals(self, e1, e2, tri=None):
         e1, e2, nb, _ = self._select(e1, e2, tri)
         return (unit_normals_from_edges(e1, e2)[0] - nb).ravel()
-
-    def linearise(self, e1, e2, tri, de12_t):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        n, dn = normal_jacobian(e1, e2, de12_t)
-        return (n - nb).ravel(), dn.reshape(-1, de12_t.shape[2])
 
 
 class AreaNormalsPrior(PriorTerm):
@@ -300,17 +263,12 @@ class AreaNormalsPrior(PriorTerm):
     def __init__(self, n_bar, area_bar):
         super().__init__(n_bar, area_bar)
         self.w = np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300))
+        self.weights = (self.w, 0.0, 0.0)
 
     def residuals(self, e1, e2, tri=None):
         e1, e2, nb, _ = self._select(e1, e2, tri)
         w = self.w if tri is None else self.w[tri]
         return ((unit_normals_from_edges(e1, e2)[0] - nb) * w[:, None]).ravel()
-
-    def linearise(self, e1, e2, tri, de12_t):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        w = self.w[tri]
-        n, dn = normal_jacobian(e1, e2, de12_t)
-        return ((n - nb) * w[:, None]).ravel(), (dn * w[:, None, None]).reshape(-1, de12_t.shape[2])
 
 
 class TurnHingePrior(PriorTerm):
@@ -333,20 +291,12 @@ class TurnHingePrior(PriorTerm):
         super().__init__(n_bar, area_bar)
         self.angle_deg = float(angle_deg)
         self.cos0 = math.cos(math.radians(self.angle_deg))
+        self.weights = (np.zeros(len(self.n_bar)), 1.0, self.cos0)
 
     def residuals(self, e1, e2, tri=None):
         e1, e2, nb, _ = self._select(e1, e2, tri)
         n = unit_normals_from_edges(e1, e2)[0]
         return np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
-
-    def linearise(self, e1, e2, tri, de12_t):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        n, dn = normal_jacobian(e1, e2, de12_t)
-        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
-        active = r > 0.0
-        J = -np.einsum("ij,ijk->ik", nb, dn)
-        J[~active] = 0.0
-        return np.where(active, r, 0.0), J
 
 
 class NormalsHingePrior(PriorTerm):
@@ -375,23 +325,13 @@ class NormalsHingePrior(PriorTerm):
         self.cos0 = math.cos(math.radians(self.angle_deg))
         self.hinge_weight = float(hinge_weight)
         self._sb = math.sqrt(self.hinge_weight)
+        self.weights = (np.ones(len(self.n_bar)), self._sb, self.cos0)
 
     def residuals(self, e1, e2, tri=None):
         e1, e2, nb, _ = self._select(e1, e2, tri)
         n = unit_normals_from_edges(e1, e2)[0]
         hinge = np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
         return np.concatenate([(n - nb).ravel(), self._sb * hinge])
-
-    def linearise(self, e1, e2, tri, de12_t):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        n, dn = normal_jacobian(e1, e2, de12_t)
-        r = self.cos0 - np.einsum("ij,ij->i", n, nb)
-        active = r > 0.0
-        Jh = np.zeros((r.size, de12_t.shape[2]))
-        if active.any():
-            Jh[active] = -self._sb * np.einsum("ij,ijk->ik", nb[active], dn[active])
-        r_all = np.concatenate([(n - nb).ravel(), self._sb * np.where(active, r, 0.0)])
-        return r_all, np.vstack([dn.reshape(-1, de12_t.shape[2]), Jh])
 
 
 #: The prior terms by name (``FitOptions.prior``).

@@ -28,7 +28,7 @@ from candidefit.fit import checks
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
-from candidefit.fit.setup import FitSetup
+from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver, damped_gauss_newton
 
 __all__ = [
@@ -317,7 +317,7 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
     mu = 1e-3
-    cols = [np.arange(cam.n_params)]
+    cols = block_columns([np.arange(0)], cam.n_params)
     d = cam.project(X) - f
     for _ in range(WEAK_REFINE_ITERATIONS):
         r = d.ravel()

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from candidefit.fit.contour import ContourCandidates, _contour_candidates
+from candidefit.fit.kernels import TriangleColumns, triangle_columns
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
@@ -18,6 +19,7 @@ from candidefit.model.outline import jaw_outline_edges
 __all__ = [
     "FitSetup",
     "prepare",
+    "block_columns",
 ]
 
 # ------------------------------------------------------------------------------------------
@@ -49,10 +51,14 @@ class FitSetup:
         :attr:`blocks` as positions in :attr:`free`.
     spans_3d : bool
         Whether the paired vertices span 3D.
-    free_triangles, contour_candidates, free_basis, free_de12_t
+    free_triangles, contour_candidates, free_basis, prior_columns
         Keyword-only: the triangles the free parameters move, the dynamic contour's
         precomputation (:data:`~candidefit.fit.contour.ContourCandidates`), ``basis[:, :, free]``
-        and the edge changes per free parameter of the moved triangles, (T_f, 6, F).
+        and the edge changes per free parameter of the moved triangles, in their per-triangle
+        sparsity (:class:`~candidefit.fit.kernels.TriangleColumns`).
+    block_columns : dict
+        Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
+        (:func:`block_columns`) with the first ``nc`` camera columns, by ``nc`` (made on first use).
     """
 
     model: CandideModel
@@ -74,7 +80,15 @@ class FitSetup:
     contour_candidates: ContourCandidates = field(kw_only=True)
     free_basis: np.ndarray = field(kw_only=True)
     spans_3d: bool = True
-    free_de12_t: np.ndarray = field(kw_only=True)
+    prior_columns: TriangleColumns = field(kw_only=True)
+    block_columns: dict = field(kw_only=True, default_factory=dict)
+
+    def columns(self, nc: int) -> tuple[np.ndarray, np.ndarray]:
+        """:attr:`block_local` with ``nc`` camera columns first in every block, shifted by ``nc``,
+        flattened: ``(cols, ptr)`` (:func:`block_columns`); made once per ``nc``."""
+        if nc not in self.block_columns:
+            self.block_columns[nc] = block_columns(self.block_local, nc)
+        return self.block_columns[nc]
 
     @property
     def n_shape(self) -> int:
@@ -148,9 +162,29 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      free_basis=np.ascontiguousarray(basis[:, :, free]),
                      spans_3d=_spans_3d(model.vertices[vi]),
                      free_triangles=tri_free,
-                     free_de12_t=np.ascontiguousarray(np.concatenate(
-                         [prior.de1[free][:, tri_free], prior.de2[free][:, tri_free]], axis=2).transpose(1, 2, 0)))
+                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free))
     return setup
+
+
+def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
+    """Blocks of columns as :func:`candidefit.fit.kernels.block_gauss_seidel` takes them: the
+    ``nc`` camera columns and then ``nc + b`` for each block ``b``, concatenated (``cols``), block
+    ``k`` being ``cols[ptr[k]:ptr[k + 1]]``.
+
+    Parameters
+    ----------
+    blocks : sequence of ndarray of int
+    nc : int
+
+    Returns
+    -------
+    cols, ptr : ndarray of int
+    """
+    parts = [np.concatenate([np.arange(nc), nc + np.asarray(b, dtype=np.int64)]) for b in blocks]
+    ptr = np.zeros(len(parts) + 1, dtype=np.int64)
+    np.cumsum([p.size for p in parts], out=ptr[1:])
+    cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
+    return cols, ptr
 
 
 # ------------------------------------------------------------------------------------------

@@ -6,11 +6,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr
+from candidefit.fit.kernels import block_gauss_seidel, interpolate_rows, normal_equations, stepped_state
 from candidefit.fit.prior import PriorTerm
+from candidefit.fit.setup import block_columns
 
 if TYPE_CHECKING:
     from candidefit.fit.setup import FitSetup
@@ -29,15 +30,16 @@ _MAX_TRIES = 8
 # One damped Gauss–Newton (Levenberg–Marquardt) step
 # ------------------------------------------------------------------------------------------
 
-def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: list[np.ndarray], mu: float, trial,
+def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: tuple[np.ndarray, np.ndarray], mu: float, trial,
                         sweeps: int = 1, max_tries: int = _MAX_TRIES):
     """One Levenberg–Marquardt step of a linearised least-squares problem, block by block.
 
     The step ``δ`` solves the damped normal equations ``(H_b + μ·diag H_b + ε) δ_b = −g_b`` of
     each block of columns ``b`` in turn (block Gauss–Seidel: ``g`` is updated after every block,
-    ``sweeps`` passes); ``trial(δ)`` evaluates the true cost and returns the new state, or None
-    when the step does not lower it: then ``μ`` grows tenfold and the step is solved again (up
-    to ``max_tries`` times); after an accepted step ``μ`` shrinks tenfold.
+    ``sweeps`` passes; the compiled :func:`candidefit.fit.kernels.block_gauss_seidel`);
+    ``trial(δ)`` evaluates the true cost and returns the new state, or None when the step does
+    not lower it: then ``μ`` grows tenfold and the step is solved again (up to ``max_tries``
+    times); after an accepted step ``μ`` shrinks tenfold.
 
     Parameters
     ----------
@@ -45,8 +47,9 @@ def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: list[np.ndarray], mu
         ``JᵀJ``.
     g : ndarray (n,)
         ``Jᵀr``.
-    cols : list of ndarray of int
-        The blocks (columns of ``H``), solved in this order.
+    cols : (ndarray of int, ndarray of int)
+        The blocks (columns of ``H``), solved in this order, flattened:
+        :func:`candidefit.fit.setup.block_columns`.
     mu : float
         The damping ``μ`` to start with.
     trial : callable
@@ -61,25 +64,9 @@ def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: list[np.ndarray], mu
     mu : float
         The damping after the step.
     """
-    diag = np.diag(H)
-    floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
-    damps = [diag[c] for c in cols]
+    flat, ptr = cols
     for _try in range(max_tries):
-        delta = np.zeros(H.shape[0])
-        gc = g.copy()
-        for _ in range(sweeps):
-            for c, damp in zip(cols, damps, strict=True):
-                Hb = H[c[:, None], c]
-                Hb.flat[::c.size + 1] += mu * damp + floor
-                # the damped normal equations are symmetric positive definite: Cholesky (LAPACK
-                # dposv directly: the NumPy wrapper's overhead dominates at this size)
-                _, db, info = _dposv(Hb, gc[c])
-                if info != 0:
-                    db = np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
-                db = -db
-                delta[c] += db
-                gc += H[:, c] @ db
-        state = trial(delta)
+        state = trial(block_gauss_seidel(H, g, flat, ptr, mu, sweeps))
         if state is not None:
             return state, max(mu * 0.1, _MU_MIN)
         mu *= 10.0
@@ -96,18 +83,19 @@ class _Solver:
     At every outer iteration the landmark residuals and the prior (Eq. 9) are linearised once
     in all free parameters (analytic Jacobians: ``∂x/∂X · B`` for the landmarks, the
     closed-form normal derivatives for the prior), and the normal equations ``H = JᵀJ``,
-    ``g = Jᵀr`` are formed. The blocks (the subsets ``U_k``, each together with the camera
-    parameters when ``with_camera``) are then solved one after another, each with the others
-    held at their latest values (block Gauss–Seidel: ``g`` is updated after every block).
-    The resulting step is accepted only if the true, non-linear cost decreases; otherwise the
-    damping ``μ`` grows tenfold and the sweep is repeated (Levenberg–Marquardt).
+    ``g = Jᵀr`` are formed (the compiled :func:`candidefit.fit.kernels.normal_equations`).
+    The blocks (the subsets ``U_k``, each together with the camera parameters when
+    ``with_camera``) are then solved one after another, each with the others held at their
+    latest values (block Gauss–Seidel: ``g`` is updated after every block). The resulting step
+    is accepted only if the true, non-linear cost decreases; otherwise the damping ``μ`` grows
+    tenfold and the sweep is repeated (Levenberg–Marquardt).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
                  prior: PriorTerm | None = None, *, sweeps: int = 1):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
-        self.f = f
+        self.f = np.ascontiguousarray(f, dtype=float)
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
         self.camera = camera
@@ -115,17 +103,24 @@ class _Solver:
         self.mu = _MU0
         self.sweeps = int(sweeps)
         self.last_cost = float("nan")
+        pc = setup.prior_columns
+        w, w_h, cos0 = self.term.weights
+        #: the prior's arguments of the kernels: the triangles' sparsity and the term
+        self._prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, w, w_h, cos0)
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
     def refresh(self) -> None:
         """Recompute the model points, their basis and the edges from ``p`` and the correspondences."""
-        self.X, B = self.corr.points_and_basis(self.setup, self.p)
-        self.B_free = np.ascontiguousarray(B[:, :, self.setup.free])
+        n = self.corr.i0.size
+        self.X = np.empty((n, 3))
+        self.B_free = np.empty((n, 3, self.setup.free.size))
         self.p_fixed = self.p.copy()
         self.p_fixed[self.setup.free] = 0.0
         self.has_fixed = bool(np.any(self.p_fixed))
+        self.refresh_rows(np.arange(n))
         self.e1, self.e2 = self.setup.prior.edges(self.p)
+        self.g_value = self.term.value(self.e1, self.e2) if self.lam else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
         """Put the solver back at a saved state: camera, parameters and correspondences (copied
@@ -137,17 +132,17 @@ class _Solver:
     def relax_prior(self, lambda_t: float) -> None:
         """Go on with the prior weight ``lambda_t`` (the λ_t continuation)."""
         self.lam = float(lambda_t)
+        self.g_value = self.term.value(self.e1, self.e2)
 
     def refresh_rows(self, rows: np.ndarray) -> None:
         """Recompute the model points and basis of the correspondences ``rows`` (after the
-        dynamic contour moved them); the parameters and edges are unchanged."""
-        i0, i1, t = self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows, None]
-        fb = self.setup.free_basis  # (N, 3, F)
-        self.B_free[rows] = (1.0 - t[:, :, None]) * fb[i0] + t[:, :, None] * fb[i1]
-        v = self.setup.model.vertices
-        vh = v[i0] * (1.0 - t) + v[i1] * t
-        p_free = self.p[self.setup.free]
-        self.X[rows] = vh + self.B_free[rows] @ p_free + self.fixed_offset(i0, i1, t)
+        dynamic contour moved them; :func:`candidefit.fit.kernels.interpolate_rows`); the
+        parameters and edges are unchanged."""
+        setup, corr = self.setup, self.corr
+        interpolate_rows(rows, corr.i0, corr.i1, corr.t, setup.model.vertices, setup.free_basis,
+                         self.p[setup.free], self.X, self.B_free)
+        if self.has_fixed:
+            self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
 
     def fixed_offset(self, i0, i1, t) -> np.ndarray | float:
         """Displacement of correspondence points by the parameters that are not estimated
@@ -174,31 +169,16 @@ class _Solver:
     def cost(self) -> float:
         """Eq. 10 at the current state."""
         c = self.landmark_cost()
-        return c + self.lam * self.prior_value() if self.lam else c
+        return c + self.lam * self.g_value if self.lam else c
 
     # linearisation ---------------------------------------------------------------------------
     def _normal_equations(self, with_camera: bool, cost: float | None = None):
-        setup = self.setup
-        cam = self.camera
-        x, Jx, Jc = cam.linearize(self.X)
-        r = (x - self.f).ravel()
-        Jp = (Jx @ self.B_free).reshape(r.size, -1)
-        J = np.hstack([Jc.reshape(r.size, -1), Jp]) if with_camera else Jp
-        H = J.T @ J
-        g = J.T @ r
-        known = cost
-        cost = float(r @ r)
-        if self.lam and setup.free_triangles.size:
-            # the prior's residuals and analytic Jacobian over the triangles the free
-            # parameters move (candidefit.fit.prior.PriorTerm.linearise)
-            rp, Jpr = self.term.linearise(self.e1, self.e2, setup.free_triangles, setup.free_de12_t)
-            nc = J.shape[1] - Jp.shape[1]
-            H[nc:, nc:] += self.lam * (Jpr.T @ Jpr)
-            g[nc:] += self.lam * (rp @ Jpr)
-        if known is not None:
-            cost = known
-        elif self.lam:
-            cost += self.lam * self.prior_value()  # over all triangles, moved or not
+        x, Jx, Jc = self.camera.linearize(self.X)
+        nc = self.camera.n_params if with_camera else 0
+        H, g, c = normal_equations(x, Jx, Jc, self.B_free, self.f, nc, self.lam, self.e1, self.e2,
+                                   *self._prior_args)
+        if cost is None:
+            cost = c + self.lam * self.g_value if self.lam else c  # the prior over all triangles
         return H, g, cost
 
     # iterations ------------------------------------------------------------------------------
@@ -210,8 +190,9 @@ class _Solver:
         H, g, cost = self._normal_equations(with_camera, cost)
         cam = self.camera
         nc = cam.n_params if with_camera else 0
-        cols = [np.concatenate([np.arange(nc), nc + b]) if nc else b for b in blocks]
         setup = self.setup
+        cols = setup.columns(nc) if blocks is setup.block_local else block_columns(blocks, nc)
+        lam = self.lam
 
         def trial(delta: np.ndarray):
             dp = delta[nc:]
@@ -219,29 +200,20 @@ class _Solver:
                 cam_new = cam.stepped(delta[:nc]) if nc else cam
             except InputError:
                 return None
-            X_new = self.X + self.B_free @ dp
+            X_new, e1n, e2n, g_new = stepped_state(self.X, self.B_free, dp, self.e1, self.e2, *self._prior_args,
+                                                   bool(lam))
             c_new = self.landmark_cost(cam_new, X_new)
-            e1n = e2n = None
-            if self.lam:
-                tri = setup.free_triangles
-                de = setup.free_de12_t @ dp  # (T_f, 6): changes of e1 and e2
-                e1n, e2n = self.e1.copy(), self.e2.copy()
-                e1n[tri] += de[:, :3]
-                e2n[tri] += de[:, 3:]
-                c_new += self.lam * self.prior_value(e1n, e2n)
+            if lam:
+                c_new += lam * g_new
             if not (np.isfinite(c_new) and c_new <= cost):
                 return None
-            return c_new, cam_new, X_new, dp, e1n, e2n
+            return c_new, cam_new, X_new, dp, e1n, e2n, g_new
 
         state, self.mu = damped_gauss_newton(H, g, cols, self.mu, trial, self.sweeps)
         if state is None:
             return False
-        self.last_cost, self.camera, self.X, dp, e1n, e2n = state
+        self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value = state
         self.p[setup.free] += dp
-        if self.lam:
-            self.e1, self.e2 = e1n, e2n
-        else:
-            self.e1, self.e2 = setup.prior.edges(self.p)
         return True
 
     # the camera step -----------------------------------------------------------------------

@@ -1,0 +1,508 @@
+"""Compiled kernels (numba) of the solver's inner loop (Eq. 10): the normal equations of the
+landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value,
+and the dynamic contour's point-to-segment match.
+
+They are the only implementation of these steps (:mod:`candidefit.fit.solver`,
+:mod:`candidefit.fit.contour` and :class:`candidefit.fit.prior.PriorTerm` call them); the
+prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`, made once per
+:class:`~candidefit.fit.setup.FitSetup`): a triangle's edges depend on 7 of the 65 free
+parameters on average, at most 14, so ``JᵀJ`` of the prior costs ~7²·3 multiply-adds a triangle
+instead of 65²·3. Every kernel is compiled at its first call and cached on disk
+(``cache=True``: next to this file, or in numba's per-user cache directory when the package
+directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it.
+tests/test_kernels.py checks each against its plain (dense, NumPy) formula.
+
+The prior residuals of every :class:`~candidefit.fit.prior.PriorTerm` are one family, per
+triangle ``k`` with unit normal ``n̂_k``: ``w_k·(n̂_k − n̄_k)`` (3 values) and
+``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (1 value); a term gives its ``(w, w_h, cos θ₀)``
+(:attr:`PriorTerm.weights <candidefit.fit.prior.PriorTerm.weights>`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "TriangleColumns",
+    "triangle_columns",
+    "normal_equations",
+    "block_gauss_seidel",
+    "stepped_state",
+    "prior_value",
+    "interpolate_rows",
+    "outline_points",
+    "match_contour",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class TriangleColumns:
+    """The per-triangle sparsity of the prior's edge derivatives (made once per setup).
+
+    Attributes
+    ----------
+    tri : ndarray of int (T_f,)
+        The triangles the free parameters move.
+    ptr : ndarray of int (T_f + 1,)
+        Triangle ``q``'s entries are ``ptr[q]:ptr[q + 1]`` of ``cols`` and ``de``.
+    cols : ndarray of int (nnz,)
+        The free parameters (positions in ``free``) that move the triangle, increasing.
+    de : ndarray (nnz, 6)
+        ``[∂e1/∂p_j, ∂e2/∂p_j]`` of the triangle per such parameter.
+    """
+
+    tri: np.ndarray
+    ptr: np.ndarray
+    cols: np.ndarray
+    de: np.ndarray
+
+
+def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np.ndarray) -> TriangleColumns:
+    """The :class:`TriangleColumns` of the triangles ``tri`` for the free parameters ``free``.
+
+    Parameters
+    ----------
+    de1, de2 : ndarray (K, T, 3)
+        Change of the triangle edges per unit of each parameter
+        (:attr:`candidefit.fit.prior.TopologyPrior.de1`).
+    free : ndarray of int (F,)
+    tri : ndarray of int (T_f,)
+
+    Returns
+    -------
+    TriangleColumns
+    """
+    d = np.concatenate([de1[free][:, tri], de2[free][:, tri]], axis=2)  # (F, T_f, 6)
+    nz = np.any(d != 0.0, axis=2).T  # (T_f, F)
+    counts = nz.sum(axis=1)
+    ptr = np.zeros(len(tri) + 1, dtype=np.int64)
+    np.cumsum(counts, out=ptr[1:])
+    q, j = np.nonzero(nz)  # row-major: triangles in order, columns increasing
+    return TriangleColumns(np.ascontiguousarray(tri, dtype=np.int64), ptr, j.astype(np.int64),
+                           np.ascontiguousarray(d[j, q]))
+
+
+# ------------------------------------------------------------------------------------------
+# The prior (Eq. 9 and its relatives)
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
+    """``n = c/‖c‖``, ``c = e1_k × e2_k`` (written into n); returns ``‖c‖`` (at least 1e-300)."""
+    c0 = e1[k, 1] * e2[k, 2] - e1[k, 2] * e2[k, 1]
+    c1 = e1[k, 2] * e2[k, 0] - e1[k, 0] * e2[k, 2]
+    c2 = e1[k, 0] * e2[k, 1] - e1[k, 1] * e2[k, 0]
+    nrm = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+    n[0], n[1], n[2] = c0 / nrm, c1 / nrm, c2 / nrm
+    return nrm
+
+
+@njit(cache=True, nogil=True)
+def prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` over all
+    triangles (Eq. 9 with ``w = 1, w_h = 0``).
+
+    Parameters
+    ----------
+    e1, e2 : ndarray (T, 3)
+        Edges of the deformed triangles.
+    n_bar : ndarray (T, 3)
+    w : ndarray (T,)
+    w_h, cos0 : float
+
+    Returns
+    -------
+    float
+    """
+    n = np.empty(3)
+    total = 0.0
+    for k in range(e1.shape[0]):
+        _unit_normal(e1, e2, k, n)
+        for a in range(3):
+            r = w[k] * (n[a] - n_bar[k, a])
+            total += r * r
+        if w_h != 0.0:
+            h = cos0 - (n[0] * n_bar[k, 0] + n[1] * n_bar[k, 1] + n[2] * n_bar[k, 2])
+            if h > 0.0:
+                total += (w_h * h) * (w_h * h)
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0):  # pragma: no cover
+    """Adds ``λ·JᵀJ`` and ``λ·Jᵀr`` of the prior residuals (upper triangle of H) at offset ``off``.
+
+    ``∂n̂/∂p_j = (I − n̂n̂ᵀ)/‖c‖ · (∂e1/∂p_j × e2 + e1 × ∂e2/∂p_j)`` per triangle and parameter."""
+    n = np.empty(3)
+    m_max = 0
+    for q in range(tri.size):
+        m_max = max(m_max, ptr[q + 1] - ptr[q])
+    Jn = np.empty((m_max, 3))
+    Jh = np.empty(m_max)
+    for q in range(tri.size):
+        k = tri[q]
+        nrm = _unit_normal(e1, e2, k, n)
+        wk = w[k]
+        d0, d1, d2 = wk * (n[0] - n_bar[k, 0]), wk * (n[1] - n_bar[k, 1]), wk * (n[2] - n_bar[k, 2])
+        h = cos0 - (n[0] * n_bar[k, 0] + n[1] * n_bar[k, 1] + n[2] * n_bar[k, 2])
+        active = w_h != 0.0 and h > 0.0
+        p0 = ptr[q]
+        m = ptr[q + 1] - p0
+        a1x, a1y, a1z = e1[k, 0], e1[k, 1], e1[k, 2]
+        a2x, a2y, a2z = e2[k, 0], e2[k, 1], e2[k, 2]
+        for a in range(m):
+            b1x, b1y, b1z = de[p0 + a, 0], de[p0 + a, 1], de[p0 + a, 2]
+            b2x, b2y, b2z = de[p0 + a, 3], de[p0 + a, 4], de[p0 + a, 5]
+            # dc = de1 × e2 + e1 × de2
+            dc0 = (b1y * a2z - b1z * a2y) + (a1y * b2z - a1z * b2y)
+            dc1 = (b1z * a2x - b1x * a2z) + (a1z * b2x - a1x * b2z)
+            dc2 = (b1x * a2y - b1y * a2x) + (a1x * b2y - a1y * b2x)
+            ndc = n[0] * dc0 + n[1] * dc1 + n[2] * dc2
+            dn0, dn1, dn2 = (dc0 - n[0] * ndc) / nrm, (dc1 - n[1] * ndc) / nrm, (dc2 - n[2] * ndc) / nrm
+            Jn[a, 0], Jn[a, 1], Jn[a, 2] = wk * dn0, wk * dn1, wk * dn2
+            Jh[a] = -w_h * (n_bar[k, 0] * dn0 + n_bar[k, 1] * dn1 + n_bar[k, 2] * dn2) if active else 0.0
+        rh = w_h * h if active else 0.0
+        for a in range(m):
+            ca = off + cols[p0 + a]
+            g[ca] += lam * (Jn[a, 0] * d0 + Jn[a, 1] * d1 + Jn[a, 2] * d2 + Jh[a] * rh)
+            for b in range(a, m):
+                cb = off + cols[p0 + b]
+                H[ca, cb] += lam * (Jn[a, 0] * Jn[b, 0] + Jn[a, 1] * Jn[b, 1] + Jn[a, 2] * Jn[b, 2] + Jh[a] * Jh[b])
+
+
+# ------------------------------------------------------------------------------------------
+# The normal equations of Eq. 10
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
+                     cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The Gauss–Newton normal equations of Eq. 10 linearised at the current state:
+    ``H = JᵀJ``, ``g = Jᵀr`` over the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``)
+    plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals in the parameter columns (its per-triangle
+    sparsity :class:`TriangleColumns`; skipped when ``λ = 0``).
+
+    Parameters
+    ----------
+    x : ndarray (n, 2)
+        Projections of the model points.
+    Jx : ndarray (n, 2, 3)
+        ``∂x/∂X``.
+    Jc : ndarray (n, 2, C)
+        ``∂x/∂(camera parameters)``; the first ``nc`` columns are used.
+    B : ndarray (n, 3, F)
+        The model points' basis in the free parameters.
+    f : ndarray (n, 2)
+        The feature points.
+    nc : int
+        Camera columns first (0: the camera is held).
+    lam : float
+        The prior weight ``λ``.
+    e1, e2 : ndarray (T, 3)
+        The deformed triangles' edges.
+    tri, ptr, cols, de
+        :class:`TriangleColumns`.
+    n_bar, w, w_h, cos0
+        The prior term (:attr:`PriorTerm.weights <candidefit.fit.prior.PriorTerm.weights>`).
+
+    Returns
+    -------
+    H : ndarray (nc + F, nc + F)
+    g : ndarray (nc + F,)
+    cost : float
+        ``‖r‖²`` of the landmarks.
+    """
+    n = x.shape[0]
+    F = B.shape[2]
+    N = nc + F
+    H = np.zeros((N, N))
+    g = np.zeros(N)
+    nz = np.empty(F, dtype=np.int64)
+    idx = np.empty(N, dtype=np.int64)
+    row = np.empty(N)
+    for k in range(nc):
+        idx[k] = k
+    cost = 0.0
+    for i in range(n):
+        m = 0  # the free parameters that move this point
+        for j in range(F):
+            if B[i, 0, j] != 0.0 or B[i, 1, j] != 0.0 or B[i, 2, j] != 0.0:
+                nz[m] = j
+                idx[nc + m] = nc + j
+                m += 1
+        for a in range(2):
+            r = x[i, a] - f[i, a]
+            cost += r * r
+            for k in range(nc):
+                row[k] = Jc[i, a, k]
+            for k in range(m):
+                j = nz[k]
+                row[nc + k] = Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j]
+            for k1 in range(nc + m):
+                c1 = idx[k1]
+                v1 = row[k1]
+                g[c1] += v1 * r
+                for k2 in range(k1, nc + m):
+                    H[c1, idx[k2]] += v1 * row[k2]
+    if lam != 0.0 and tri.size > 0:
+        _prior_normal_equations(H, g, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0)
+    for a in range(N):
+        for b in range(a + 1, N):
+            H[b, a] = H[a, b]
+    return H, g, cost
+
+
+# ------------------------------------------------------------------------------------------
+# One damped, block Gauss–Seidel step
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
+    """Solves ``A x = b`` for symmetric positive definite A (m, m) by Cholesky ``A = LLᵀ``;
+    returns False (x undefined) when A is not positive definite."""
+    m = A.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, m):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    for i in range(m):  # L y = b
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):  # Lᵀ x = y
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
+    ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
+    when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel), ``sweeps``
+    passes; ``ε = 1e-10·max(max diag H, 1e-12)``.
+
+    Parameters
+    ----------
+    H : ndarray (N, N)
+    g : ndarray (N,)
+    cols, ptr : ndarray of int
+        Block ``b`` is ``cols[ptr[b]:ptr[b + 1]]``.
+    mu : float
+    sweeps : int
+
+    Returns
+    -------
+    ndarray (N,)
+        ``δ``.
+    """
+    N = H.shape[0]
+    dmax = 0.0
+    for i in range(N):
+        if H[i, i] > dmax or H[i, i] != H[i, i]:
+            dmax = H[i, i]
+            if dmax != dmax:
+                break
+    floor = 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
+    delta = np.zeros(N)
+    gc = g.copy()
+    for _ in range(sweeps):
+        for b in range(ptr.size - 1):
+            c = cols[ptr[b]:ptr[b + 1]]
+            m = c.size
+            Hb = np.empty((m, m))
+            rhs = np.empty(m)
+            for i in range(m):
+                rhs[i] = gc[c[i]]
+                for j in range(m):
+                    Hb[i, j] = H[c[i], c[j]]
+                Hb[i, i] += mu * H[c[i], c[i]] + floor
+            db = np.empty(m)
+            if not _cholesky_solve(Hb, rhs, db):
+                db = np.linalg.lstsq(Hb, rhs, rcond=2.220446049250313e-16 * m)[0]
+            for j in range(m):
+                d = -db[j]
+                delta[c[j]] += d
+                for i in range(N):
+                    gc[i] += H[i, c[j]] * d
+    return delta
+
+
+# ------------------------------------------------------------------------------------------
+# The trial state of a step
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
+                  with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The model points and triangle edges after the parameter step ``dp`` (both linear in the
+    parameters: ``X + B·dp``, ``e + ∂e/∂p·dp`` over the moved triangles) and the prior there.
+
+    Parameters
+    ----------
+    X : ndarray (n, 3)
+    B : ndarray (n, 3, F)
+    dp : ndarray (F,)
+    e1, e2 : ndarray (T, 3)
+    tri, ptr, cols, de
+        :class:`TriangleColumns`.
+    n_bar, w, w_h, cos0
+        The prior term.
+    with_prior : bool
+        Whether to evaluate the prior (else 0 is returned for it).
+
+    Returns
+    -------
+    X_new : ndarray (n, 3)
+    e1_new, e2_new : ndarray (T, 3)
+    g : float
+        :func:`prior_value` at the new edges.
+    """
+    n = X.shape[0]
+    F = B.shape[2]
+    X_new = np.empty((n, 3))
+    for i in range(n):
+        for a in range(3):
+            s = 0.0
+            for j in range(F):
+                s += B[i, a, j] * dp[j]
+            X_new[i, a] = X[i, a] + s
+    e1n = e1.copy()
+    e2n = e2.copy()
+    for q in range(tri.size):
+        k = tri[q]
+        s = np.zeros(6)
+        for a in range(ptr[q], ptr[q + 1]):
+            d = dp[cols[a]]
+            for b in range(6):
+                s[b] += de[a, b] * d
+        for b in range(3):
+            e1n[k, b] += s[b]
+            e2n[k, b] += s[3 + b]
+    value = prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
+    return X_new, e1n, e2n, value
+
+
+# ------------------------------------------------------------------------------------------
+# Correspondences and the dynamic contour
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, nogil=True)
+def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """Model points and their basis of the correspondences ``rows`` (written into X, Bf):
+    ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
+    ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``.
+
+    Parameters
+    ----------
+    rows : ndarray of int
+    i0, i1 : ndarray of int (n,)
+    t : ndarray (n,)
+    V : ndarray (N, 3)
+        Neutral vertices ``v̄``.
+    basis : ndarray (N, 3, F)
+        The basis columns of ``p``.
+    p : ndarray (F,)
+    X : ndarray (n, 3)
+    Bf : ndarray (n, 3, F)
+    """
+    F = basis.shape[2]
+    for r in rows:
+        a, b, tb = i0[r], i1[r], t[r]
+        wa = 1.0 - tb
+        for c in range(3):
+            s = 0.0
+            for j in range(F):
+                v = wa * basis[a, c, j] + tb * basis[b, c, j]
+                Bf[r, c, j] = v
+                s += v * p[j]
+            X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
+
+
+@njit(cache=True, nogil=True)
+def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3)."""
+    O, _, K = basis.shape
+    out = np.empty((O, 3))
+    for i in range(O):
+        for c in range(3):
+            s = 0.0
+            for j in range(K):
+                s += basis[i, c, j] * p[j]
+            out[i, c] = V[i, c] + s
+    return out
+
+
+@njit(cache=True, nogil=True)
+def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
+    projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /
+    ‖b − a‖², 0, 1)``, distance ``‖q − a − t(b − a)‖``; the first edge of least distance).
+    The correspondences ``i0, i1, t`` at positions ``idx`` are updated in place.
+
+    Parameters
+    ----------
+    q : ndarray (L, 2)
+        The contour feature points.
+    x2 : ndarray (O, 2)
+        The projected outline vertices.
+    E : ndarray of int (E, 2)
+        Outline edges (indices into x2 and ov).
+    allowed : ndarray of bool (L, E)
+    ov : ndarray of int (O,)
+        The outline vertices' model indices.
+    idx : ndarray of int (L,)
+        The contour points' positions among the correspondences.
+    i0, i1, t : ndarray
+        The correspondences (updated).
+
+    Returns
+    -------
+    ndarray of int
+        The positions (from ``idx``) whose correspondence moved.
+    """
+    L = q.shape[0]
+    moved = np.empty(L, dtype=np.int64)
+    n_moved = 0
+    for l in range(L):
+        best, best_d, best_t = 0, np.inf, 0.0
+        for e in range(E.shape[0]):
+            if not allowed[l, e]:
+                continue
+            ax, ay = x2[E[e, 0], 0], x2[E[e, 0], 1]
+            abx, aby = x2[E[e, 1], 0] - ax, x2[E[e, 1], 1] - ay
+            denom = max(abx * abx + aby * aby, 1e-12)
+            dx, dy = q[l, 0] - ax, q[l, 1] - ay
+            tt = min(max((dx * abx + dy * aby) / denom, 0.0), 1.0)
+            ex, ey = dx - tt * abx, dy - tt * aby
+            d2 = ex * ex + ey * ey
+            if d2 < best_d:
+                best, best_d, best_t = e, d2, tt
+        if best_d == np.inf:  # no allowed edge is finite: the first edge (as NumPy's argmin)
+            ax, ay = x2[E[0, 0], 0], x2[E[0, 0], 1]
+            abx, aby = x2[E[0, 1], 0] - ax, x2[E[0, 1], 1] - ay
+            denom = max(abx * abx + aby * aby, 1e-12)
+            best_t = min(max(((q[l, 0] - ax) * abx + (q[l, 1] - ay) * aby) / denom, 0.0), 1.0)
+        r = idx[l]
+        a, b = ov[E[best, 0]], ov[E[best, 1]]
+        if a != i0[r] or b != i1[r] or abs(best_t - t[r]) > 1e-9:
+            i0[r], i1[r], t[r] = a, b, best_t
+            moved[n_moved] = r
+            n_moved += 1
+    return moved[:n_moved]
