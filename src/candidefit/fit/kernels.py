@@ -33,6 +33,7 @@ __all__ = [
     "block_gauss_seidel",
     "stepped_state",
     "prior_value",
+    "edges_at",
     "interpolate_rows",
     "outline_points",
     "match_contour",
@@ -344,6 +345,39 @@ def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compi
     return delta
 
 
+@njit(cache=True, nogil=True)
+def edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The deformed triangles' edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` (``v̂`` is linear in p), over
+    each triangle's parameters (:class:`TriangleColumns` of all triangles and parameters).
+
+    Parameters
+    ----------
+    e1_bar, e2_bar : ndarray (T, 3)
+    tri, ptr, cols, de
+        :class:`TriangleColumns` (``cols`` index ``p``).
+    p : ndarray (K,)
+
+    Returns
+    -------
+    e1, e2 : ndarray (T, 3)
+    """
+    e1 = e1_bar.copy()
+    e2 = e2_bar.copy()
+    s = np.empty(6)
+    for q in range(tri.size):
+        k = tri[q]
+        s[:] = 0.0
+        for a in range(ptr[q], ptr[q + 1]):
+            d = p[cols[a]]
+            if d != 0.0:
+                for b in range(6):
+                    s[b] += de[a, b] * d
+        for b in range(3):
+            e1[k, b] += s[b]
+            e2[k, b] += s[3 + b]
+    return e1, e2
+
+
 # ------------------------------------------------------------------------------------------
 # The trial state of a step
 # ------------------------------------------------------------------------------------------
@@ -431,7 +465,8 @@ def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover -
             for j in range(F):
                 v = wa * basis[a, c, j] + tb * basis[b, c, j]
                 Bf[r, c, j] = v
-                s += v * p[j]
+                if p[j] != 0.0:  # (a zero parameter adds exactly nothing)
+                    s += v * p[j]
             X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
 
 
@@ -444,7 +479,8 @@ def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kern
         for c in range(3):
             s = 0.0
             for j in range(K):
-                s += basis[i, c, j] * p[j]
+                if p[j] != 0.0:  # (a zero parameter adds exactly nothing)
+                    s += basis[i, c, j] * p[j]
             out[i, c] = V[i, c] + s
     return out
 

@@ -19,11 +19,11 @@ them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from candidefit.fit.kernels import prior_value
+from candidefit.fit.kernels import TriangleColumns, edges_at, prior_value, triangle_columns
 
 __all__ = [
     "triangle_normals",
@@ -115,6 +115,8 @@ class TopologyPrior:
         Change of the edges per unit of each parameter.
     area_bar : ndarray (T,), optional
         Neutral triangle areas (:meth:`from_basis` sets them); None weights every triangle alike.
+    columns : TriangleColumns
+        Made from ``de1, de2``: each triangle's parameters and edge changes (its sparsity).
     """
 
     triangles: np.ndarray
@@ -124,6 +126,7 @@ class TopologyPrior:
     de1: np.ndarray
     de2: np.ndarray
     area_bar: np.ndarray | None = None
+    columns: TriangleColumns = field(init=False, repr=False)
 
     @classmethod
     def from_basis(cls, v_bar: np.ndarray, triangles: np.ndarray, basis: np.ndarray) -> TopologyPrior:
@@ -135,16 +138,20 @@ class TopologyPrior:
         return cls(triangles, triangle_normals(v_bar, triangles), e1, e2, de1, de2,
                    triangle_areas(v_bar, triangles))
 
+    def __post_init__(self):
+        K, T = self.de1.shape[:2]
+        object.__setattr__(self, "columns", triangle_columns(self.de1, self.de2, np.arange(K), np.arange(T)))
+
     def term(self, name: str, **params) -> PriorTerm:
         """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
         recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
         return _build_prior(name, self.n_bar, self._areas, params)
 
     def edges(self, p: np.ndarray):
-        """Edges of the deformed triangles for parameters ``p`` (K,)."""
-        e1 = self.e1_bar + np.tensordot(p, self.de1, axes=1)
-        e2 = self.e2_bar + np.tensordot(p, self.de2, axes=1)
-        return e1, e2
+        """Edges of the deformed triangles for parameters ``p`` (K,) (the compiled
+        :func:`candidefit.fit.kernels.edges_at`, over :attr:`columns`)."""
+        c = self.columns
+        return edges_at(self.e1_bar, self.e2_bar, c.tri, c.ptr, c.cols, c.de, np.ascontiguousarray(p, dtype=float))
 
     def residuals(self, p: np.ndarray) -> np.ndarray:
         """``n(T̂_k) − n(T̄_k)`` for all k (Eq. 9's residuals), flattened (3T,)."""
