@@ -38,26 +38,11 @@ def test_prior_zero_at_neutral_and_batch(model, prior):
         assert batch[k] == pytest.approx(prior.value(P[k]), rel=1e-12)
 
 
-def test_prior_jacobian_matches_finite_differences(prior):
-    rng = np.random.default_rng(1)
-    p = rng.normal(0, 0.02, 79)
-    subset = np.array([0, 3, 14, 15, 20, 40, 78])
-    r, J = prior.residuals_and_jacobian(p, subset)
-    assert np.allclose(r, prior.residuals(p))
-    h = 1e-6
-    J_fd = np.empty_like(J)
-    for k, i in enumerate(subset):
-        e = np.zeros(79)
-        e[i] = h
-        J_fd[:, k] = (prior.residuals(p + e) - prior.residuals(p - e)) / (2 * h)
-    assert np.max(np.abs(J - J_fd)) < 1e-6 * max(1.0, np.max(np.abs(J)))
-
-
 @pytest.mark.parametrize("name", sorted(PRIORS))
-def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
-    """The solver's own linearisation (PriorTerm.linearise on the setup's edge derivatives,
-    as _Solver._normal_equations calls it, of the term a Fitter builds) against central
-    differences of its residuals; and the solver's normal equations hold exactly that term."""
+def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
+    """The solver's prior block of JᵀJ and Jᵀr (the compiled normal equations, of the term a
+    Fitter builds) is λ·JᵀJ and λ·Jᵀr of central differences of the term's residuals over the
+    triangles the free parameters move (tests/test_kernels.py holds the dense analytic check)."""
     from candidefit import geometry as cams
     from candidefit.fit.contour import _Corr
     from candidefit.fit.fitter import Fitter
@@ -71,19 +56,15 @@ def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
     p = rng.normal(0, 0.3, 79)
     tri = setup.free_triangles
     e1, e2 = setup.prior.edges(p)
-    r, J = term.linearise(e1, e2, tri, setup.free_de12_t)
-    assert np.allclose(r, term.residuals(e1, e2, tri))
+    r = term.residuals(e1, e2, tri)
     assert np.any(r != 0)
     h = 1e-6
-    J_fd = np.empty_like(J)
+    J = np.empty((r.size, setup.free.size))
     for k, i in enumerate(setup.free):
         e = np.zeros(79)
         e[i] = h
-        rp = term.residuals(*setup.prior.edges(p + e), tri)
-        rm = term.residuals(*setup.prior.edges(p - e), tri)
-        J_fd[:, k] = (rp - rm) / (2 * h)
-    assert np.max(np.abs(J - J_fd)) < 1e-5 * max(1.0, np.max(np.abs(J)))
-    # the solver's prior block of JᵀJ and Jᵀr is λ·JᵀJ and λ·Jᵀr of this linearisation
+        rp, rm = term.residuals(*setup.prior.edges(p + e), tri), term.residuals(*setup.prior.edges(p - e), tri)
+        J[:, k] = (rp - rm) / (2 * h)
     vi = setup.vertex_indices
     corr = _Corr(vi.copy(), vi.copy(), np.zeros(vi.size))
     X = corr.points_and_basis(setup, p)[0]
@@ -93,8 +74,10 @@ def test_solver_prior_term_jacobian_matches_finite_differences(model, name):
     without = _Solver(setup, f, 0.0, corr, with_prior.camera, p, term)
     H1, g1, _ = with_prior._normal_equations(with_camera=False)
     H0, g0, _ = without._normal_equations(with_camera=False)
-    assert np.allclose(H1 - H0, lam * (J.T @ J), rtol=1e-10, atol=1e-10)
-    assert np.allclose(g1 - g0, lam * (J.T @ r), rtol=1e-10, atol=1e-10)
+    scale = max(1.0, float(np.abs(J.T @ J).max()))
+    assert np.abs((H1 - H0) - lam * (J.T @ J)).max() < 1e-5 * lam * scale
+    assert np.abs((g1 - g0) - lam * (J.T @ r)).max() < 1e-5 * lam * scale
+    assert with_prior.cost() - without.cost() == pytest.approx(lam * term.value(e1, e2), rel=1e-12)
 
 
 def test_normals_term_is_eq9(model, prior):

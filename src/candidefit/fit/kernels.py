@@ -473,9 +473,9 @@ def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover -
 @njit(cache=True, nogil=True)
 def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3)."""
-    O, _, K = basis.shape
-    out = np.empty((O, 3))
-    for i in range(O):
+    n_o, _, K = basis.shape
+    out = np.empty((n_o, 3))
+    for i in range(n_o):
         for c in range(3):
             s = 0.0
             for j in range(K):
@@ -516,15 +516,15 @@ def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - 
     L = q.shape[0]
     moved = np.empty(L, dtype=np.int64)
     n_moved = 0
-    for l in range(L):
+    for k in range(L):
         best, best_d, best_t = 0, np.inf, 0.0
         for e in range(E.shape[0]):
-            if not allowed[l, e]:
+            if not allowed[k, e]:
                 continue
             ax, ay = x2[E[e, 0], 0], x2[E[e, 0], 1]
             abx, aby = x2[E[e, 1], 0] - ax, x2[E[e, 1], 1] - ay
             denom = max(abx * abx + aby * aby, 1e-12)
-            dx, dy = q[l, 0] - ax, q[l, 1] - ay
+            dx, dy = q[k, 0] - ax, q[k, 1] - ay
             tt = min(max((dx * abx + dy * aby) / denom, 0.0), 1.0)
             ex, ey = dx - tt * abx, dy - tt * aby
             d2 = ex * ex + ey * ey
@@ -534,8 +534,8 @@ def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - 
             ax, ay = x2[E[0, 0], 0], x2[E[0, 0], 1]
             abx, aby = x2[E[0, 1], 0] - ax, x2[E[0, 1], 1] - ay
             denom = max(abx * abx + aby * aby, 1e-12)
-            best_t = min(max(((q[l, 0] - ax) * abx + (q[l, 1] - ay) * aby) / denom, 0.0), 1.0)
-        r = idx[l]
+            best_t = min(max(((q[k, 0] - ax) * abx + (q[k, 1] - ay) * aby) / denom, 0.0), 1.0)
+        r = idx[k]
         a, b = ov[E[best, 0]], ov[E[best, 1]]
         if a != i0[r] or b != i1[r] or abs(best_t - t[r]) > 1e-9:
             i0[r], i1[r], t[r] = a, b, best_t

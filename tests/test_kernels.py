@@ -1,0 +1,318 @@
+"""The compiled kernels (candidefit.fit.kernels, candidefit.geometry.kernels) against their plain
+formulas: dense NumPy references, finite differences of the residuals, brute-force loops and the
+SVD solution of the DLT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from candidefit.fit import kernels as K
+from candidefit.fit.contour import _Corr
+from candidefit.fit.fitter import Fitter
+from candidefit.fit.prior import PRIORS, unit_normals_from_edges
+from candidefit.fit.setup import block_columns
+from candidefit.geometry import kernels as GK
+from candidefit.geometry.cameras import ProjectiveCamera
+from candidefit.geometry.estimation import estimate_projective_dlt
+
+
+@pytest.fixture(scope="module")
+def fitter(model):
+    return Fitter(model, "ibug68")
+
+
+def _dense_de12(setup):
+    """``[∂e1/∂p; ∂e2/∂p]`` of the moved triangles per free parameter, dense: (T_f, 6, F)."""
+    pr, tri, free = setup.prior, setup.free_triangles, setup.free
+    return np.concatenate([pr.de1[free][:, tri], pr.de2[free][:, tri]], axis=2).transpose(1, 2, 0)
+
+
+def _dense_prior_jacobian(term, e1, e2, tri, de12_t):
+    """The prior residuals of the triangles ``tri`` and their Jacobian, dense (the plain formula):
+    ``∂n/∂p = (I − nnᵀ)/‖c‖ · (−[e2]ₓ ∂e1/∂p + [e1]ₓ ∂e2/∂p)``, then the term's residual family
+    ``w (n − n̄)`` and ``w_h max(0, cos θ₀ − n·n̄)``."""
+    w, w_h, cos0 = term.weights
+    e1, e2, nb = e1[tri], e2[tri], term.n_bar[tri]
+    n, nrm = unit_normals_from_edges(e1, e2)
+    Pn = (np.eye(3)[None] - n[:, :, None] * n[:, None, :]) / nrm[:, None, None]
+
+    def skew(v):
+        S = np.zeros(v.shape[:-1] + (3, 3))
+        S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+        return S - np.swapaxes(S, -1, -2)
+
+    Km = np.concatenate([-skew(e2), skew(e1)], axis=2)  # (T, 3, 6)
+    dn = Pn @ Km @ de12_t  # (T, 3, F)
+    wk = w[tri]
+    r_n, J_n = ((n - nb) * wk[:, None]).ravel(), (dn * wk[:, None, None]).reshape(-1, de12_t.shape[2])
+    h = cos0 - np.einsum("ij,ij->i", n, nb)
+    active = (h > 0) & (w_h != 0)
+    r_h = np.where(active, w_h * h, 0.0)
+    J_h = np.where(active[:, None], -w_h * np.einsum("ij,ijk->ik", nb, dn), 0.0)
+    return np.concatenate([r_n, r_h]), np.vstack([J_n, J_h])
+
+
+def _state(fitter, seed, scale=0.3):
+    setup = fitter.setup()
+    rng = np.random.default_rng(seed)
+    p = np.zeros(setup.basis.shape[2])
+    p[setup.free] = rng.normal(0, scale, setup.free.size)
+    return setup, p
+
+
+@pytest.mark.parametrize("name", sorted(PRIORS))
+def test_prior_normal_equations_match_the_dense_reference_and_finite_differences(model, name):
+    """The sparse prior block of H and g (per-triangle parameters) equals λ·JᵀJ and λ·Jᵀr of the
+    dense Jacobian to 1e-10, and that Jacobian equals central differences of the term's own
+    residuals (PriorTerm.residuals, the plain formula) to 1e-5."""
+    fitter = Fitter(model, "ibug68", prior=name, prior_angle=30.0)
+    term = fitter.term
+    setup, p = _state(fitter, 2)
+    tri = setup.free_triangles
+    e1, e2 = setup.prior.edges(p)
+    r, J = _dense_prior_jacobian(term, e1, e2, tri, _dense_de12(setup))
+    # the residual family is the term's residuals (up to their order and zero rows)
+    r_term = term.residuals(e1, e2, tri)
+    assert float(r @ r) == pytest.approx(float(r_term @ r_term), rel=1e-12)
+    assert np.count_nonzero(r_term) > 0
+    h = 1e-6
+    J_fd = np.empty((term.residuals(e1, e2, tri).size, setup.free.size))
+    for k, i in enumerate(setup.free):
+        e = np.zeros_like(p)
+        e[i] = h
+        rp, rm = term.residuals(*setup.prior.edges(p + e), tri), term.residuals(*setup.prior.edges(p - e), tri)
+        J_fd[:, k] = (rp - rm) / (2 * h)
+    assert np.abs(J_fd.T @ J_fd - J.T @ J).max() < 1e-5 * max(1.0, np.abs(J.T @ J).max())
+    assert np.abs(J_fd.T @ r_term - J.T @ r).max() < 1e-5 * max(1.0, np.abs(J.T @ r).max())
+    # the compiled normal equations: the prior part is (with λ) − (without)
+    n = setup.vertex_indices.size
+    x, Jx, Jc = np.zeros((n, 2)), np.zeros((n, 2, 3)), np.zeros((n, 2, 12))
+    args = (setup.free_basis[setup.vertex_indices], np.ones((n, 2)), 12)
+    pc = setup.prior_columns
+    w, w_h, cos0 = term.weights
+    lam = 7.0
+    H1, g1, c1 = K.normal_equations(x, Jx, Jc, *args, lam, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar,
+                                    w, w_h, cos0)
+    H0, g0, c0 = K.normal_equations(x, Jx, Jc, *args, 0.0, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar,
+                                    w, w_h, cos0)
+    assert c1 == c0 == 2.0 * n
+    np.testing.assert_allclose(H1[12:, 12:] - H0[12:, 12:], lam * (J.T @ J), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(g1[12:] - g0[12:], lam * (J.T @ r), rtol=1e-10, atol=1e-10)
+    assert np.array_equal(H1[:12], H0[:12]) and np.array_equal(H1, H1.T)
+    # the value: the same residuals, squared and summed over all triangles
+    r_all = term.residuals(e1, e2)
+    assert term.value(e1, e2) == pytest.approx(float(r_all @ r_all), rel=1e-12)
+
+
+def test_triangle_columns_hold_exactly_the_nonzero_edge_derivatives(fitter):
+    """Each moved triangle lists the free parameters that change its edges (7 on average, at
+    most 14 for CANDIDE-3 with iBUG-68), and the dense edge derivatives are recovered from them."""
+    setup = fitter.setup()
+    pc = setup.prior_columns
+    dense = _dense_de12(setup)  # (T_f, 6, F)
+    rebuilt = np.zeros_like(dense)
+    for q in range(pc.tri.size):
+        cols = pc.cols[pc.ptr[q]:pc.ptr[q + 1]]
+        assert np.all(np.diff(cols) > 0)
+        rebuilt[q][:, cols] = pc.de[pc.ptr[q]:pc.ptr[q + 1]].T
+    assert np.array_equal(rebuilt, dense)
+    counts = np.diff(pc.ptr)
+    assert counts.max() == 14 and 6.5 < counts.mean() < 7.5 and counts.min() >= 1
+
+
+def test_landmark_normal_equations_match_the_dense_product(fitter):
+    """H = JᵀJ and g = Jᵀr of J = [∂x/∂c, ∂x/∂X·B] (dense NumPy), with and without the camera
+    columns; the cost is ‖x − f‖²."""
+    setup, p = _state(fitter, 3, 0.05)
+    vi = setup.vertex_indices
+    corr = _Corr(vi.copy(), vi.copy(), np.zeros(vi.size))
+    X, _ = corr.points_and_basis(setup, p)
+    B = np.ascontiguousarray(setup.free_basis[vi])
+    cam = ProjectiveCamera(np.array([[800.0, 0, 320, 2400], [0, -800, 240, 2000], [0, 0, 1, 10]]))
+    x, Jx, Jc = cam.linearize(X)
+    f = x + np.random.default_rng(4).normal(0, 2.0, x.shape)
+    r = (x - f).ravel()
+    pc, term = setup.prior_columns, fitter.term
+    e1, e2 = setup.prior.edges(p)
+    for nc in (12, 0):
+        Jp = (Jx @ B).reshape(r.size, -1)
+        J = np.hstack([Jc.reshape(r.size, -1)[:, :nc], Jp])
+        H, g, cost = K.normal_equations(x, Jx, Jc, B, f, nc, 0.0, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar,
+                                        *term.weights)
+        np.testing.assert_allclose(H, J.T @ J, rtol=1e-11, atol=1e-9 * np.abs(J.T @ J).max())
+        np.testing.assert_allclose(g, J.T @ r, rtol=1e-11, atol=1e-9 * np.abs(J.T @ r).max())
+        assert cost == pytest.approx(float(r @ r), rel=1e-13)
+
+
+def _dense_gauss_seidel(H, g, blocks, mu, sweeps):
+    diag = np.diag(H)
+    floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
+    delta, gc = np.zeros(H.shape[0]), g.copy()
+    for _ in range(sweeps):
+        for c in blocks:
+            Hb = H[np.ix_(c, c)] + np.diag(mu * diag[c] + floor)
+            db = -np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+            delta[c] += db
+            gc += H[:, c] @ db
+    return delta
+
+
+@pytest.mark.parametrize("sweeps", [1, 3])
+def test_block_gauss_seidel_matches_the_dense_loop(sweeps):
+    """The compiled blocks (its own Cholesky) against block Gauss–Seidel with NumPy's solver, on a
+    positive definite system and on one whose blocks are singular (the least-squares fallback);
+    with one block of everything and μ = 0 it is the Gauss–Newton solution itself."""
+    rng = np.random.default_rng(5)
+    J = rng.normal(size=(60, 20))
+    H, g = J.T @ J, J.T @ rng.normal(size=60)
+    blocks = [np.arange(0, 8), np.r_[0:3, 8:14], np.r_[0:3, 14:20]]
+    cols, ptr = block_columns([b[b >= 3] - 3 for b in blocks], 3)
+    assert [cols[ptr[k]:ptr[k + 1]].tolist() for k in range(3)] == [b.tolist() for b in blocks]
+    got = K.block_gauss_seidel(H, g, cols, ptr, 1e-2, sweeps)
+    np.testing.assert_allclose(got, _dense_gauss_seidel(H, g, blocks, 1e-2, sweeps), rtol=1e-9, atol=1e-12)
+    one = np.arange(20)
+    full = K.block_gauss_seidel(H, g, one, np.array([0, 20]), 0.0, 1)
+    np.testing.assert_allclose(full, _dense_gauss_seidel(H, g, [one], 0.0, 1), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(full, -np.linalg.solve(H, g), rtol=0, atol=1e-8 * np.abs(full).max())
+    # a singular block (rank 4 of 8, no damping can help with a zero diagonal): least squares
+    Js = np.hstack([J[:, :4], np.zeros((60, 4))])
+    Hs, gs = Js.T @ Js, Js.T @ rng.normal(size=60)
+    got = K.block_gauss_seidel(Hs, gs, np.arange(8), np.array([0, 8]), 0.0, 1)
+    np.testing.assert_allclose(got, _dense_gauss_seidel(Hs, gs, [np.arange(8)], 0.0, 1), rtol=1e-9, atol=1e-12)
+    assert np.all(got[4:] == 0.0)
+
+
+def test_stepped_state_and_edges_match_the_linear_formulas(fitter):
+    """X + B·dp, the edges at p + dp (dense tensordot of the edge derivatives) and the prior there."""
+    setup, p = _state(fitter, 6, 0.1)
+    rng = np.random.default_rng(7)
+    vi = setup.vertex_indices
+    corr = _Corr(vi.copy(), np.roll(vi, 1), rng.uniform(0, 1, vi.size))
+    X, Bfull = corr.points_and_basis(setup, p)
+    B = np.ascontiguousarray(Bfull[:, :, setup.free])
+    dp = rng.normal(0, 0.05, setup.free.size)
+    e1, e2 = setup.prior.edges(p)
+    pr = setup.prior
+    np.testing.assert_allclose(e1, pr.e1_bar + np.tensordot(p, pr.de1, axes=1), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(e2, pr.e2_bar + np.tensordot(p, pr.de2, axes=1), rtol=0, atol=1e-14)
+    term, pc = fitter.term, setup.prior_columns
+    Xn, e1n, e2n, g = K.stepped_state(X, B, dp, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, *term.weights,
+                                      True)
+    p2 = p.copy()
+    p2[setup.free] += dp
+    np.testing.assert_allclose(Xn, X + B @ dp, rtol=0, atol=1e-13)
+    e1r, e2r = pr.e1_bar + np.tensordot(p2, pr.de1, axes=1), pr.e2_bar + np.tensordot(p2, pr.de2, axes=1)
+    np.testing.assert_allclose(e1n, e1r, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(e2n, e2r, rtol=0, atol=1e-13)
+    r = term.residuals(e1r, e2r)
+    assert g == pytest.approx(float(r @ r), rel=1e-11) and g > 0
+    # the model points of the interpolated correspondences: (1 − t)·v̂[i0] + t·v̂[i1]
+    v_hat = setup.model.vertices + setup.basis @ p
+    t = corr.t[:, None]
+    np.testing.assert_allclose(X, (1 - t) * v_hat[corr.i0] + t * v_hat[corr.i1], rtol=0, atol=1e-14)
+
+
+def _brute_force_contour(q, x2, E, allowed):
+    best, t_best = [], []
+    for k in range(len(q)):
+        d_min, e_min, t_min = np.inf, 0, None
+        for e, (i, j) in enumerate(E):
+            a, b = x2[i], x2[j]
+            t = float(np.clip(np.dot(q[k] - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0, 1))
+            d = float(np.sum((q[k] - a - t * (b - a)) ** 2))
+            if t_min is None:
+                t_min = t  # edge 0's, kept when no edge is allowed
+            if allowed[k, e] and d < d_min:
+                d_min, e_min, t_min = d, e, t
+        best.append(e_min)
+        t_best.append(t_min)
+    return np.array(best), np.array(t_best)
+
+
+def test_contour_match_is_the_nearest_point_on_the_allowed_segments():
+    """Against a loop over points and segments; only the moved correspondences are reported."""
+    rng = np.random.default_rng(8)
+    x2 = rng.uniform(0, 100, (30, 2))
+    E = np.array([[i, i + 1] for i in range(29)], dtype=np.int64)
+    q = rng.uniform(0, 100, (9, 2))
+    allowed = rng.uniform(size=(9, 29)) < 0.6
+    allowed[0] = False  # no edge allowed: the first edge, as NumPy's argmin of all-inf
+    ov = np.arange(100, 130, dtype=np.int64)
+    idx = np.array([3, 5, 6, 7, 8, 9, 10, 11, 12], dtype=np.int64)
+    i0, i1, t = np.zeros(13, dtype=np.int64), np.zeros(13, dtype=np.int64), np.zeros(13)
+    moved = K.match_contour(q, x2, E, allowed, ov, idx, i0, i1, t)
+    best, tb = _brute_force_contour(q, x2, E, allowed)
+    assert best[0] == 0
+    np.testing.assert_array_equal(i0[idx], ov[E[best, 0]])
+    np.testing.assert_array_equal(i1[idx], ov[E[best, 1]])
+    np.testing.assert_allclose(t[idx], tb, rtol=0, atol=1e-15)
+    assert moved.tolist() == idx.tolist()
+    assert K.match_contour(q, x2, E, allowed, ov, idx, i0, i1, t).size == 0  # nothing moves again
+
+
+def test_outline_points_are_the_deformed_vertices(model):
+    rng = np.random.default_rng(9)
+    basis = np.hstack([model.S, model.A]).reshape(model.n_vertices, 3, -1)
+    p = rng.normal(0, 0.1, basis.shape[2])
+    p[::3] = 0.0
+    np.testing.assert_allclose(K.outline_points(model.vertices, basis, p), model.vertices + basis @ p,
+                               rtol=0, atol=1e-14)
+
+
+def test_projection_kernels_are_the_homogeneous_formula():
+    rng = np.random.default_rng(10)
+    P = rng.normal(size=(3, 4))
+    P[2, 3] = 20.0
+    X = rng.normal(size=(15, 3))
+    q = np.c_[X, np.ones(15)] @ P.T
+    x = q[:, :2] / q[:, 2:]
+    np.testing.assert_allclose(GK.project_points(P, X), x, rtol=1e-14)
+    xl, Jx, Jp = GK.linearize_points(P, X)
+    np.testing.assert_allclose(xl, x, rtol=1e-14)
+    h = 1e-6
+    for k in range(3):  # ∂x/∂X by central differences
+        e = np.zeros(3)
+        e[k] = h
+        fd = (GK.project_points(P, X + e) - GK.project_points(P, X - e)) / (2 * h)
+        np.testing.assert_allclose(Jx[:, :, k], fd, rtol=1e-6, atol=1e-8)
+    for k in range(12):  # ∂x/∂vec(P)
+        e = np.zeros(12)
+        e[k] = h
+        fd = (GK.project_points(P + e.reshape(3, 4), X) - GK.project_points(P - e.reshape(3, 4), X)) / (2 * h)
+        np.testing.assert_allclose(Jp[:, :, k], fd, rtol=1e-6, atol=1e-8)
+
+
+def test_dlt_is_the_svd_null_vector():
+    """The compiled normalised DLT against the plain one: normalise, the right singular vector of
+    the smallest singular value (NumPy's SVD), denormalise, |P[2, :3]| = 1, det > 0; and it
+    recovers an exact camera."""
+    rng = np.random.default_rng(11)
+    P_true = np.array([[700.0, 10, 320, 100], [0, -690, 240, 50], [0.01, 0.02, 1, 12]])
+    X = rng.normal(size=(40, 3))
+    q = np.c_[X, np.ones(40)] @ P_true.T
+    x = q[:, :2] / q[:, 2:] + rng.normal(0, 0.3, (40, 2))
+
+    def normaliser(Y):
+        c = Y.mean(axis=0)
+        s = np.sqrt(Y.shape[1]) / np.mean(np.linalg.norm(Y - c, axis=1))
+        T = np.eye(Y.shape[1] + 1)
+        T[:-1, :-1] *= s
+        T[:-1, -1] = -s * c
+        return T
+
+    U, T = normaliser(X), normaliser(x)
+    Xn = (np.c_[X, np.ones(40)] @ U.T)
+    xn = (np.c_[x, np.ones(40)] @ T.T)[:, :2]
+    A = np.vstack([np.hstack([Xn, np.zeros((40, 4)), -xn[:, :1] * Xn]),
+                   np.hstack([np.zeros((40, 4)), Xn, -xn[:, 1:] * Xn])])
+    P = np.linalg.solve(T, np.linalg.svd(A)[2][-1].reshape(3, 4) @ U)
+    P /= np.linalg.norm(P[2, :3]) * np.sign(np.linalg.det(P[:, :3]))
+    got = estimate_projective_dlt(X, x)
+    np.testing.assert_allclose(got, P, rtol=1e-10, atol=1e-10 * np.abs(P).max())
+    exact = estimate_projective_dlt(X, q[:, :2] / q[:, 2:])
+    want = P_true / (np.linalg.norm(P_true[2, :3]) * np.sign(np.linalg.det(P_true[:, :3])))
+    np.testing.assert_allclose(exact, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    P_ok, ok = GK.dlt(X, x, np.ones(40), False, 1e-10)
+    assert ok and np.array_equal(P_ok, got)
+    assert not GK.dlt(np.zeros((6, 3)) + np.arange(6)[:, None], x[:6], np.ones(6), False, 1e-10)[1]
