@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from candidefit.errors import InputError
 from candidefit.fit import kernels as K
 from candidefit.fit.contour import _Corr
 from candidefit.fit.fitter import Fitter
@@ -313,6 +314,10 @@ def test_dlt_is_the_svd_null_vector():
     exact = estimate_projective_dlt(X, q[:, :2] / q[:, 2:])
     want = P_true / (np.linalg.norm(P_true[2, :3]) * np.sign(np.linalg.det(P_true[:, :3])))
     np.testing.assert_allclose(exact, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
-    P_ok, ok = GK.dlt(X, x, np.ones(40), False, 1e-10)
-    assert ok and np.array_equal(P_ok, got)
-    assert not GK.dlt(np.zeros((6, 3)) + np.arange(6)[:, None], x[:6], np.ones(6), False, 1e-10)[1]
+    A, U2, T2 = GK.dlt_system(X, x, np.ones(40), False)
+    np.testing.assert_allclose(U2, U, rtol=1e-13)
+    np.testing.assert_allclose(T2, T, rtol=1e-13)
+    np.testing.assert_allclose(A, np.vstack([np.hstack([Xn, np.zeros((40, 4)), -xn[:, :1] * Xn]),
+                                             np.hstack([np.zeros((40, 4)), Xn, -xn[:, 1:] * Xn])]), rtol=1e-12, atol=1e-12)
+    with pytest.raises(InputError, match="unique camera"):  # all 3D points on one line
+        estimate_projective_dlt(np.arange(18.0).reshape(6, 3) ** 2 * 0 + np.arange(6.0)[:, None], x[:6], validate=False)

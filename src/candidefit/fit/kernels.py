@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, objmode
 
 __all__ = [
     "TriangleColumns",
@@ -292,7 +292,7 @@ def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
     ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
@@ -336,7 +336,8 @@ def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compi
                 Hb[i, i] += mu * H[c[i], c[i]] + floor
             db = np.empty(m)
             if not _cholesky_solve(Hb, rhs, db):
-                db = np.linalg.lstsq(Hb, rhs, rcond=2.220446049250313e-16 * m)[0]
+                with objmode(db="float64[:]"):  # not positive definite (rare): NumPy's least squares
+                    db = np.linalg.lstsq(Hb, rhs, rcond=None)[0]
             for j in range(m):
                 d = -db[j]
                 delta[c[j]] += d

@@ -21,7 +21,7 @@ from candidefit.geometry.cameras import (
     _positive,
     decompose_projective,
 )
-from candidefit.geometry.kernels import dlt
+from candidefit.geometry.kernels import dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
 __all__ = [
@@ -120,12 +120,22 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     else:
         X, x = np.asarray(X, dtype=float), np.asarray(x, dtype=float)
         w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
-    P, ok = dlt(np.ascontiguousarray(X), np.ascontiguousarray(x), np.ascontiguousarray(w), weights is not None,
-              _NULLSPACE_TOL)
-    if not ok:
+    A, U, T = dlt_system(np.ascontiguousarray(X), np.ascontiguousarray(x), np.ascontiguousarray(w),
+                         weights is not None)
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    if s[-2] < _NULLSPACE_TOL * s[0]:
         raise InputError(f"{what}: the correspondences do not determine a unique camera "
                          "(degenerate configuration)")
-    return P
+    Pn = Vt[-1].reshape(3, 4)
+    P = np.linalg.solve(T, Pn @ U)
+    n3 = np.linalg.norm(P[2, :3])
+    P = P / (n3 if n3 > 1e-12 * np.linalg.norm(P) else np.linalg.norm(P))
+    det = np.linalg.det(P[:, :3])
+    if abs(det) > 1e-12:
+        sign = np.sign(det)
+    else:  # affine-like: make the points' homogeneous coordinate positive
+        sign = np.sign(np.mean(np.column_stack([X, np.ones(len(X))]) @ P[2])) or 1.0
+    return P * sign
 
 
 def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:

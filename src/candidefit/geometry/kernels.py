@@ -1,5 +1,5 @@
 """Compiled kernels (numba) of the projective camera: projection, its Jacobians and the
-normalised DLT.
+normalised DLT's system (its SVD is NumPy's, LAPACK's own compiled routine).
 
 These are the only implementation of :meth:`ProjectiveCamera.project
 <candidefit.geometry.cameras.ProjectiveCamera.project>`, :meth:`~candidefit.geometry.cameras.ProjectiveCamera.linearize`
@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["project_points", "linearize_points", "dlt"]
+__all__ = ["project_points", "linearize_points", "dlt_system"]
 
 
 @njit(cache=True, nogil=True)
@@ -105,10 +105,10 @@ def _normaliser(Y, w):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def dlt(X, x, w, weighted, nullspace_tol):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The normalised DLT (H&Z Algorithm 7.1): both point sets normalised isotropically, the
-    homogeneous system ``A p = 0`` (two rows per point, each weighted by ``√w``) solved by SVD,
-    the normalisation undone; scaled so that ``|P[2, :3]| = 1`` and ``det P[:, :3] > 0``.
+def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The homogeneous system ``A p = 0`` of the normalised DLT (H&Z Algorithm 7.1): both point
+    sets normalised isotropically (U, T), two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]`` and
+    ``[0, X̃ᵀ, −v X̃ᵀ]`` of the normalised points), each weighted by ``√w`` when ``weighted``.
 
     Parameters
     ----------
@@ -118,15 +118,14 @@ def dlt(X, x, w, weighted, nullspace_tol):  # pragma: no cover - compiled (tests
         Non-negative weights of the squared algebraic residuals.
     weighted : bool
         Whether to apply ``w`` to the rows (False: all ones, the rows as they are).
-    nullspace_tol : float
-        The solution is refused when the second-smallest singular value of ``A`` is below
-        this fraction of the largest.
 
     Returns
     -------
-    P : ndarray (3, 4)
-    ok : bool
-        False when the solution is not unique (then P is meaningless).
+    A : ndarray (2N, 12)
+    U : ndarray (4, 4)
+        The normalisation of X.
+    T : ndarray (3, 3)
+        The normalisation of x.
     """
     n = X.shape[0]
     U = _normaliser(X, w)
@@ -148,22 +147,4 @@ def dlt(X, x, w, weighted, nullspace_tol):  # pragma: no cover - compiled (tests
             for k in range(12):
                 A[i, k] *= sw
                 A[n + i, k] *= sw
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s[s.size - 2] < nullspace_tol * s[0]:
-        return np.zeros((3, 4)), False
-    Pn = np.ascontiguousarray(Vt[Vt.shape[0] - 1]).reshape(3, 4)
-    P = np.linalg.solve(T, np.dot(Pn, U))
-    p2 = np.ascontiguousarray(P[2, :3])
-    n3 = math.sqrt(np.dot(p2, p2))
-    pf = P.ravel()
-    nP = math.sqrt(np.dot(pf, pf))
-    P = P / (n3 if n3 > 1e-12 * nP else nP)
-    det = np.linalg.det(np.ascontiguousarray(P[:, :3]))
-    if abs(det) > 1e-12:
-        sign = 1.0 if det > 0 else -1.0
-    else:  # affine-like: make the points' homogeneous coordinate positive
-        m = 0.0
-        for i in range(n):
-            m += X[i, 0] * P[2, 0] + X[i, 1] * P[2, 1] + X[i, 2] * P[2, 2] + P[2, 3]
-        sign = -1.0 if m < 0 else 1.0
-    return P * sign, True
+    return A, U, T
