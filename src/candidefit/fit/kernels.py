@@ -91,7 +91,7 @@ def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np
 # The prior (Eq. 9 and its relatives)
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
     """``n = c/‖c‖``, ``c = e1_k × e2_k`` (written into n); returns ``‖c‖`` (at least 1e-300)."""
     c0 = e1[k, 1] * e2[k, 2] - e1[k, 2] * e2[k, 1]
@@ -102,7 +102,7 @@ def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
     return nrm
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` over all
     triangles (Eq. 9 with ``w = 1, w_h = 0``).
@@ -133,7 +133,7 @@ def prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (te
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0):  # pragma: no cover
     """Adds ``λ·JᵀJ`` and ``λ·Jᵀr`` of the prior residuals (upper triangle of H) at offset ``off``.
 
@@ -179,7 +179,7 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w
 # The normal equations of Eq. 10
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
                      cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The Gauss–Newton normal equations of Eq. 10 linearised at the current state:
@@ -261,7 +261,7 @@ def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar
 # One damped, block Gauss–Seidel step
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
     """Solves ``A x = b`` for symmetric positive definite A (m, m) by Cholesky ``A = LLᵀ``;
     returns False (x undefined) when A is not positive definite."""
@@ -292,7 +292,7 @@ def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
     ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
@@ -341,12 +341,12 @@ def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compi
             for j in range(m):
                 d = -db[j]
                 delta[c[j]] += d
-                for i in range(N):
-                    gc[i] += H[i, c[j]] * d
+                for i in range(N):  # (H is symmetric: its row, contiguous, is the column)
+                    gc[i] += H[c[j], i] * d
     return delta
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The deformed triangles' edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` (``v̂`` is linear in p), over
     each triangle's parameters (:class:`TriangleColumns` of all triangles and parameters).
@@ -383,7 +383,7 @@ def edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compi
 # The trial state of a step
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
                   with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The model points and triangle edges after the parameter step ``dp`` (both linear in the
@@ -438,7 +438,7 @@ def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
 # Correspondences and the dynamic contour
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover - compiled (tests/test_kernels.py)
     """Model points and their basis of the correspondences ``rows`` (written into X, Bf):
     ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
@@ -471,7 +471,7 @@ def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover -
             X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3)."""
     n_o, _, K = basis.shape
@@ -486,7 +486,7 @@ def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kern
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
     projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /

@@ -20,7 +20,7 @@ from numba import njit
 __all__ = ["project_points", "linearize_points", "dlt_system"]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``x = (P[:2]·[X; 1]) / (P[2]·[X; 1])`` (H&Z Eq. 6.11) for points X (N, 3); returns (N, 2)."""
     n = X.shape[0]
@@ -35,7 +35,7 @@ def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     """Projections (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
     (``M = P[:, :3]``) and ``∂x/∂vec(P)`` (row-major: ``[X̃/w, 0, −x X̃/w]`` and
@@ -79,7 +79,7 @@ def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.p
     return x, Jx, Jp
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _normaliser(Y, w):  # pragma: no cover - compiled
     """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid of Y (N, 2 or 3) to 0 and
     the mean distance to sqrt(dim). The sums are taken in NumPy's order (``w @ Y`` a BLAS
@@ -104,7 +104,7 @@ def _normaliser(Y, w):  # pragma: no cover - compiled
     return T
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The homogeneous system ``A p = 0`` of the normalised DLT (H&Z Algorithm 7.1): both point
     sets normalised isotropically (U, T), two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]`` and
