@@ -257,7 +257,10 @@ def test_outline_points_are_the_deformed_vertices(model):
     basis = np.hstack([model.S, model.A]).reshape(model.n_vertices, 3, -1)
     p = rng.normal(0, 0.1, basis.shape[2])
     p[::3] = 0.0
-    np.testing.assert_allclose(K.outline_points(model.vertices, basis, p), model.vertices + basis @ p,
+    ptr, cols = K.vertex_columns(basis)
+    assert all(np.array_equal(cols[ptr[i]:ptr[i + 1]], np.flatnonzero(np.any(basis[i] != 0, axis=0)))
+               for i in range(model.n_vertices))
+    np.testing.assert_allclose(K.outline_points(model.vertices, basis, ptr, cols, p), model.vertices + basis @ p,
                                rtol=0, atol=1e-14)
 
 

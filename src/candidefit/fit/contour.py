@@ -43,7 +43,7 @@ class _Corr:
         n = self.i0.size
         X, B = np.empty((n, 3)), np.empty((n, 3, setup.basis.shape[2]))
         interpolate_rows(np.arange(n), self.i0, self.i1, self.t, setup.model.vertices, setup.basis,
-                         np.ascontiguousarray(p, dtype=float), X, B)
+                         *setup.basis_columns, np.ascontiguousarray(p, dtype=float), X, B)
         return X, B
 
 
@@ -79,7 +79,8 @@ def projected_outline(setup: FitSetup, camera, p: np.ndarray):
         The projected outline vertices, pixels.
     """
     idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
-    return idx, ov, E, allowed, camera.project(outline_points(v_bar_o, basis_o, np.ascontiguousarray(p, dtype=float)))
+    x2 = camera.project(outline_points(v_bar_o, basis_o, *setup.outline_columns, np.ascontiguousarray(p, dtype=float)))
+    return idx, ov, E, allowed, x2
 
 
 def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.ndarray) -> np.ndarray:

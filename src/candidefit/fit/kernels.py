@@ -34,6 +34,7 @@ __all__ = [
     "stepped_state",
     "prior_value",
     "edges_at",
+    "vertex_columns",
     "interpolate_rows",
     "outline_points",
     "match_contour",
@@ -438,11 +439,30 @@ def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
 # Correspondences and the dynamic contour
 # ------------------------------------------------------------------------------------------
 
+def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's nonzero basis columns, ``(ptr, cols)``: vertex ``i``'s are
+    ``cols[ptr[i]:ptr[i + 1]]`` (increasing), the columns ``j`` with ``basis[i, :, j] ≠ 0``.
+
+    Parameters
+    ----------
+    basis : ndarray (N, 3, K)
+
+    Returns
+    -------
+    ptr, cols : ndarray of int
+    """
+    nz = np.any(basis != 0.0, axis=1)  # (N, K)
+    ptr = np.zeros(nz.shape[0] + 1, dtype=np.int64)
+    np.cumsum(nz.sum(axis=1), out=ptr[1:])
+    return ptr, np.nonzero(nz)[1].astype(np.int64)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover - compiled (tests/test_kernels.py)
+def interpolate_rows(rows, i0, i1, t, V, basis, vptr, vcols, p, X, Bf):  # pragma: no cover - compiled (tests)
     """Model points and their basis of the correspondences ``rows`` (written into X, Bf):
     ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
-    ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``.
+    ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``, over each vertex's nonzero columns
+    (:func:`vertex_columns`; the others are exactly zero).
 
     Parameters
     ----------
@@ -453,34 +473,50 @@ def interpolate_rows(rows, i0, i1, t, V, basis, p, X, Bf):  # pragma: no cover -
         Neutral vertices ``v̄``.
     basis : ndarray (N, 3, F)
         The basis columns of ``p``.
+    vptr, vcols : ndarray of int
+        :func:`vertex_columns` of ``basis``.
     p : ndarray (F,)
     X : ndarray (n, 3)
     Bf : ndarray (n, 3, F)
     """
-    F = basis.shape[2]
     for r in rows:
         a, b, tb = i0[r], i1[r], t[r]
         wa = 1.0 - tb
+        Bf[r] = 0.0
+        for v, w in ((a, wa), (b, tb)):
+            for k in range(vptr[v], vptr[v + 1]):
+                j = vcols[k]
+                for c in range(3):
+                    Bf[r, c, j] += w * basis[v, c, j]
         for c in range(3):
             s = 0.0
-            for j in range(F):
-                v = wa * basis[a, c, j] + tb * basis[b, c, j]
-                Bf[r, c, j] = v
-                if p[j] != 0.0:  # (a zero parameter adds exactly nothing)
-                    s += v * p[j]
+            # the union of both vertices' columns, increasing (as the dense sum's order)
+            ka, kb = vptr[a], vptr[b]
+            while ka < vptr[a + 1] or kb < vptr[b + 1]:
+                ja = vcols[ka] if ka < vptr[a + 1] else 1 << 62
+                jb = vcols[kb] if kb < vptr[b + 1] else 1 << 62
+                j = min(ja, jb)
+                if ja == j:
+                    ka += 1
+                if jb == j:
+                    kb += 1
+                if p[j] != 0.0:
+                    s += Bf[r, c, j] * p[j]
             X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def outline_points(V, basis, p):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3)."""
-    n_o, _, K = basis.shape
+def outline_points(V, basis, vptr, vcols, p):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3),
+    over each vertex's nonzero columns (``vptr, vcols``: :func:`vertex_columns`)."""
+    n_o = basis.shape[0]
     out = np.empty((n_o, 3))
     for i in range(n_o):
         for c in range(3):
             s = 0.0
-            for j in range(K):
-                if p[j] != 0.0:  # (a zero parameter adds exactly nothing)
+            for k in range(vptr[i], vptr[i + 1]):
+                j = vcols[k]
+                if p[j] != 0.0:
                     s += basis[i, c, j] * p[j]
             out[i, c] = V[i, c] + s
     return out

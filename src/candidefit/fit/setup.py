@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from candidefit.fit.contour import ContourCandidates, _contour_candidates
-from candidefit.fit.kernels import TriangleColumns, triangle_columns
+from candidefit.fit.kernels import TriangleColumns, triangle_columns, vertex_columns
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
@@ -56,6 +56,9 @@ class FitSetup:
         precomputation (:data:`~candidefit.fit.contour.ContourCandidates`), ``basis[:, :, free]``
         and the edge changes per free parameter of the moved triangles, in their per-triangle
         sparsity (:class:`~candidefit.fit.kernels.TriangleColumns`).
+    basis_columns, free_basis_columns, outline_columns : (ndarray, ndarray)
+        Keyword-only: each vertex's nonzero columns (:func:`~candidefit.fit.kernels.vertex_columns`)
+        of :attr:`basis`, :attr:`free_basis` and the outline vertices' basis.
     block_columns : dict
         Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
         (:func:`block_columns`) with the first ``nc`` camera columns, by ``nc`` (made on first use).
@@ -81,6 +84,9 @@ class FitSetup:
     free_basis: np.ndarray = field(kw_only=True)
     spans_3d: bool = True
     prior_columns: TriangleColumns = field(kw_only=True)
+    basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
+    free_basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
+    outline_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     block_columns: dict = field(kw_only=True, default_factory=dict)
 
     def columns(self, nc: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,14 +161,18 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
     tri_free = np.flatnonzero(moved)
     outline = jaw_outline_edges(model)
+    candidates = _contour_candidates(model, basis, outline, vi, contour)
+    free_basis = np.ascontiguousarray(basis[:, :, free])
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
-                     contour_candidates=_contour_candidates(model, basis, outline, vi, contour),
-                     free_basis=np.ascontiguousarray(basis[:, :, free]),
+                     contour_candidates=candidates,
+                     free_basis=free_basis,
                      spans_3d=_spans_3d(model.vertices[vi]),
                      free_triangles=tri_free,
-                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free))
+                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
+                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
+                     outline_columns=vertex_columns(candidates[5]))
     return setup
 
 

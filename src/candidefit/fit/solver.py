@@ -140,7 +140,7 @@ class _Solver:
         parameters and edges are unchanged."""
         setup, corr = self.setup, self.corr
         interpolate_rows(rows, corr.i0, corr.i1, corr.t, setup.model.vertices, setup.free_basis,
-                         self.p[setup.free], self.X, self.B_free)
+                         *setup.free_basis_columns, self.p[setup.free], self.X, self.B_free)
         if self.has_fixed:
             self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
 
