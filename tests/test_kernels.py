@@ -320,7 +320,8 @@ def test_dlt_is_the_svd_null_vector():
     A, U2, T2 = GK.dlt_system(X, x, np.ones(40), False)
     np.testing.assert_allclose(U2, U, rtol=1e-13)
     np.testing.assert_allclose(T2, T, rtol=1e-13)
-    np.testing.assert_allclose(A, np.vstack([np.hstack([Xn, np.zeros((40, 4)), -xn[:, :1] * Xn]),
-                                             np.hstack([np.zeros((40, 4)), Xn, -xn[:, 1:] * Xn])]), rtol=1e-12, atol=1e-12)
+    A_ref = np.vstack([np.hstack([Xn, np.zeros((40, 4)), -xn[:, :1] * Xn]),
+                       np.hstack([np.zeros((40, 4)), Xn, -xn[:, 1:] * Xn])])
+    np.testing.assert_allclose(A, A_ref, rtol=1e-12, atol=1e-12)
     with pytest.raises(InputError, match="unique camera"):  # all 3D points on one line
         estimate_projective_dlt(np.arange(18.0).reshape(6, 3) ** 2 * 0 + np.arange(6.0)[:, None], x[:6], validate=False)

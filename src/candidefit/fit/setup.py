@@ -161,18 +161,18 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     moved = np.any(prior.de1[free] != 0, axis=(0, 2)) | np.any(prior.de2[free] != 0, axis=(0, 2))
     tri_free = np.flatnonzero(moved)
     outline = jaw_outline_edges(model)
-    candidates = _contour_candidates(model, basis, outline, vi, contour)
+    on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
-                     contour_candidates=candidates,
+                     contour_candidates=on_outline,
                      free_basis=free_basis,
                      spans_3d=_spans_3d(model.vertices[vi]),
                      free_triangles=tri_free,
                      prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                      basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
-                     outline_columns=vertex_columns(candidates[5]))
+                     outline_columns=vertex_columns(on_outline[5]))
     return setup
 
 
