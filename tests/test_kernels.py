@@ -325,3 +325,26 @@ def test_dlt_is_the_svd_null_vector():
     np.testing.assert_allclose(A, A_ref, rtol=1e-12, atol=1e-12)
     with pytest.raises(InputError, match="unique camera"):  # all 3D points on one line
         estimate_projective_dlt(np.arange(18.0).reshape(6, 3) ** 2 * 0 + np.arange(6.0)[:, None], x[:6], validate=False)
+
+
+def test_an_interruption_inside_a_kernel_call_comes_through_as_itself():
+    """A signal handler raising while numba converts a call's results surfaces as SystemError
+    caused by the KeyboardInterrupt; the package's kernels re-raise the interruption itself, and
+    any other SystemError as it is."""
+    from candidefit.util.signals import Interrupted
+
+    class Dispatcher:
+        def __init__(self, cause):
+            self.cause = cause
+
+        def py_func(self, *args):  # what functools.wraps copies
+            return None
+
+        def __call__(self, *args):
+            raise SystemError("returned a result with an exception set") from self.cause
+
+    with pytest.raises(Interrupted):
+        GK.interruptible(Dispatcher(Interrupted(2)))(1, 2)
+    with pytest.raises(SystemError):
+        GK.interruptible(Dispatcher(ValueError("x")))(1)
+    assert K.stepped_state.kernel.py_func.__name__ == "stepped_state"

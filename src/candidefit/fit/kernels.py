@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, objmode
 
+from candidefit.geometry.kernels import interruptible
+
 __all__ = [
     "TriangleColumns",
     "triangle_columns",
@@ -104,7 +106,7 @@ def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` over all
     triangles (Eq. 9 with ``w = 1, w_h = 0``).
 
@@ -431,7 +433,7 @@ def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
         for b in range(3):
             e1n[k, b] += s[b]
             e2n[k, b] += s[3 + b]
-    value = prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
+    value = _prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
     return X_new, e1n, e2n, value
 
 
@@ -579,3 +581,14 @@ def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - 
             moved[n_moved] = r
             n_moved += 1
     return moved[:n_moved]
+
+
+# the kernels as the package calls them: an interruption during a call comes through as itself
+prior_value = interruptible(_prior_value)
+normal_equations = interruptible(normal_equations)
+block_gauss_seidel = interruptible(block_gauss_seidel)
+edges_at = interruptible(edges_at)
+stepped_state = interruptible(stepped_state)
+interpolate_rows = interruptible(interpolate_rows)
+outline_points = interruptible(outline_points)
+match_contour = interruptible(match_contour)

@@ -12,12 +12,43 @@ instead of compiling. tests/test_kernels.py checks each against its plain formul
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 from numba import njit
 
-__all__ = ["project_points", "linearize_points", "dlt_system"]
+__all__ = ["project_points", "linearize_points", "dlt_system", "interruptible"]
+
+
+def interruptible(kernel):
+    """``kernel`` (a compiled function) behind a call that lets an interruption through as itself.
+
+    A SIGINT/SIGTERM whose Python handler raises (:func:`candidefit.util.signals.signals_raise`)
+    while numba converts a kernel's arguments or results reaches the caller as a ``SystemError``
+    ("returned a result with an exception set") caused by the :class:`KeyboardInterrupt`; this
+    re-raises the interruption instead, so that the commands report it as one.
+
+    Parameters
+    ----------
+    kernel : numba dispatcher
+
+    Returns
+    -------
+    callable
+        With the kernel's arguments and results; ``.kernel`` is the dispatcher.
+    """
+    @functools.wraps(kernel.py_func)
+    def call(*args):
+        try:
+            return kernel(*args)
+        except SystemError as exc:
+            if isinstance(exc.__cause__, KeyboardInterrupt):
+                raise exc.__cause__ from None
+            raise
+
+    call.kernel = kernel
+    return call
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -148,3 +179,8 @@ def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_ke
                 A[i, k] *= sw
                 A[n + i, k] *= sw
     return A, U, T
+
+
+project_points = interruptible(project_points)
+linearize_points = interruptible(linearize_points)
+dlt_system = interruptible(dlt_system)
