@@ -4,6 +4,8 @@ SVD solution of the DLT."""
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ from candidefit.fit.setup import block_columns
 from candidefit.geometry import kernels as GK
 from candidefit.geometry.cameras import ProjectiveCamera
 from candidefit.geometry.estimation import estimate_projective_dlt
+from candidefit.model.lookup import load_model
 
 
 @pytest.fixture(scope="module")
@@ -348,3 +351,50 @@ def test_an_interruption_inside_a_kernel_call_comes_through_as_itself():
     with pytest.raises(SystemError):
         GK.interruptible(Dispatcher(ValueError("x")))(1)
     assert K.stepped_state.kernel.py_func.__name__ == "stepped_state"
+
+
+def test_interruption_in_finds_the_interrupt_through_nested_wrapping():
+    from candidefit.geometry.kernels import _interruption_in
+    from candidefit.util.signals import Interrupted
+
+    inner = Interrupted(signal.SIGINT)
+    wrapped = SystemError("returned a result with an exception set")
+    wrapped.__cause__ = inner
+    outer = SystemError("returned a result with an exception set")
+    outer.__context__ = wrapped
+    assert _interruption_in(outer) is inner
+    assert _interruption_in(SystemError("other")) is None
+
+
+def test_a_signal_during_fits_surfaces_only_as_the_interrupt():
+    """SIGINT at random moments of fits (compiled kernels included) reaches the caller as
+    Interrupted every time, never as numba's SystemError (before the fix: 17% of the runs)."""
+    import random
+
+    from candidefit.evaluation.bench import benchmark_faces
+    from candidefit.fit.fitter import Fitter
+    from candidefit.util.signals import Interrupted, signals_raise
+
+    model = load_model()
+    scheme, faces = benchmark_faces(model, 10)
+    fitters = [Fitter(model, scheme, method=m) for m in ("DLT-S-lambda", "A6-WP")]
+    for f in fitters:
+        f.fit(faces[0], image_size=(640, 480))
+    rng = random.Random(0)
+    previous = signal.signal(signal.SIGALRM, lambda *a: signal.raise_signal(signal.SIGINT))
+    caught = []
+    try:
+        for _ in range(60):
+            try:
+                with signals_raise():
+                    signal.setitimer(signal.ITIMER_REAL, rng.uniform(0.0002, 0.004))
+                    for face in faces:
+                        for f in fitters:
+                            f.fit(face, image_size=(640, 480))
+            except KeyboardInterrupt as exc:
+                caught.append(type(exc))
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+    assert caught and set(caught) == {Interrupted}

@@ -21,6 +21,19 @@ from numba import njit
 __all__ = ["project_points", "linearize_points", "dlt_system", "interruptible"]
 
 
+def _interruption_in(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt in ``exc``'s chain of causes and contexts (numba may wrap it more than
+    once: a SystemError whose context is a SystemError caused by the interruption), or None."""
+    seen: set[int] = set()
+    link: BaseException | None = exc
+    while link is not None and id(link) not in seen:
+        if isinstance(link, KeyboardInterrupt):
+            return link
+        seen.add(id(link))
+        link = link.__cause__ if link.__cause__ is not None else link.__context__
+    return None
+
+
 def interruptible(kernel):
     """``kernel`` (a compiled function) behind a call that lets an interruption through as itself.
 
@@ -43,8 +56,9 @@ def interruptible(kernel):
         try:
             return kernel(*args)
         except SystemError as exc:
-            if isinstance(exc.__cause__, KeyboardInterrupt):
-                raise exc.__cause__ from None
+            interruption = _interruption_in(exc)
+            if interruption is not None:
+                raise interruption from None
             raise
 
     call.kernel = kernel
