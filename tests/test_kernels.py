@@ -366,6 +366,8 @@ def test_interruption_in_finds_the_interrupt_through_nested_wrapping():
     assert _interruption_in(SystemError("other")) is None
 
 
+# a SIGINT landing in a garbage-collection callback (hypothesis installs one) is reported as unraisable
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_a_signal_during_fits_surfaces_only_as_the_interrupt():
     """SIGINT at random moments of fits (compiled kernels included) reaches the caller as
     Interrupted every time, never as numba's SystemError (before the fix: 17% of the runs)."""
