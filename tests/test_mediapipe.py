@@ -203,6 +203,17 @@ def test_cli_source_that_cannot_be_opened(tmp_path):
     assert r.code == 2 and "--source" in r.error_lines[0]
 
 
+def test_cli_no_face_says_so_without_dlib_hints(mp_detector, tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    from tests.test_cli_photo import Run
+
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((240, 320, 3), 128, np.uint8))
+    r = Run(["fit", blank, "--detector", "mediapipe"])
+    assert r.code == 2 and len(r.error_lines) == 1 and "no face found" in r.error_lines[0]
+    assert "--upsample" not in r.error_lines[0] and "--cnn" not in r.error_lines[0]
+
+
 def test_cli_fit_json_names_detector_and_scheme(shared_dir, mp_detector, tmp_path):
     from tests.test_cli_photo import Run
 

@@ -76,6 +76,10 @@ MinScoreOpt = typer.Option(
 )
 
 
+#: What to try when a detector finds no face, by --detector (MediaPipe has no such settings).
+_NO_FACE_HINTS = {"dlib": " (try --upsample 2 or --cnn)"}
+
+
 def _printable(text) -> str:
     """``text`` with file-name bytes that are not UTF-8 shown as ``\\xff`` escapes."""
     from candidefit.util.paths import shown_path
@@ -336,7 +340,8 @@ def fit(
                             max_pixels=max_px)
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
-                raise InputError(f"no face found{low} (try --upsample 2 or --cnn)", path)
+                hint = _NO_FACE_HINTS.get(detector_name, "")
+                raise InputError(f"no face found{low}{hint}", path)
             _check_faces(source, res.faces)
             entry = (write_outputs(res, out_dir, name=name, model=m, gltf=gltf) if out_dir is not None
                      else res.to_dict())
