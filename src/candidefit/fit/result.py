@@ -576,13 +576,9 @@ class FitResult:
 
     def to_gltf(self, path, model: CandideModel | None = None):
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path`` as a Path."""
-        from candidefit.util.atomic import atomic_write_bytes
+        from candidefit.io.gltf import save_glb
 
-        data = self.gltf_bytes(model)
-        try:
-            return atomic_write_bytes(path, data)
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+        return save_glb(path, self.gltf_bytes(model))
 
     # --- JSON ---------------------------------------------------------------------------------
     def to_dict(self) -> dict:

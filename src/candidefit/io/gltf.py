@@ -51,6 +51,7 @@ __all__ = [
     "GlbContent",
     "glb_bytes",
     "write_glb",
+    "save_glb",
     "track_animation",
     "track_glb_bytes",
     "read_glb",
@@ -302,7 +303,28 @@ def write_glb(path: str | Path, model: CandideModel, shape: Any, animation: Any,
     InputError
         As :func:`glb_bytes`, or the file cannot be written (naming it).
     """
-    data = glb_bytes(model, shape, animation, pose, track, extras)
+    return save_glb(path, glb_bytes(model, shape, animation, pose, track, extras))
+
+
+def save_glb(path: str | Path, data: bytes) -> Path:
+    """Write the glTF binary ``data`` to ``path`` atomically (:func:`candidefit.util.atomic.atomic_write_bytes`).
+
+    Parameters
+    ----------
+    path : str or Path
+    data : bytes
+        A ``.glb`` (:func:`glb_bytes`, :func:`track_glb_bytes`).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        The file cannot be written (naming it).
+    """
     try:
         return atomic_write_bytes(path, data)
     except OSError as exc:

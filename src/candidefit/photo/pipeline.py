@@ -37,14 +37,13 @@ from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.io.fileset import FileSet
-from candidefit.io.gltf import track_glb_bytes
+from candidefit.io.gltf import save_glb, track_glb_bytes
 from candidefit.io.tables import TABLE_NAMINGS, long_columns, openface_columns, openface_rows, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import (
     TMP_PREFIX,
     atomic_path,
-    atomic_write_bytes,
     atomic_write_text,
     remove_stale_temp_files,
     temp_path,
@@ -1184,11 +1183,7 @@ class TrackResult:
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
-        data = self.gltf_bytes(model)
-        try:
-            return atomic_write_bytes(path, data)
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+        return save_glb(path, self.gltf_bytes(model))
 
     def openface_rows(self, model: CandideModel | None = None) -> list[dict]:
         """The OpenFace view of :attr:`rows` (:func:`candidefit.io.tables.openface_rows`)."""
