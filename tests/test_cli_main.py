@@ -68,3 +68,23 @@ def test_help_is_status_0(argv, capsys):
     assert main(argv) == 0
     out, err = capsys.readouterr()
     assert "Usage" in out and err == ""
+
+
+def test_progress_bar_columns_follow_its_arguments(capsys):
+    """The one bar builder (cli.common.ProgressBar) of track, batch and evaluate: its label, the
+    counts, the rate in the unit given, the ETA only when asked; nothing when disabled."""
+    from candidefit.cli.common import ProgressBar
+
+    with ProgressBar("batch", "items", eta=True) as bar:
+        for k in range(6):
+            bar(k, 5)
+    out, err = capsys.readouterr()
+    assert out == "" and "batch" in err and "5/5" in err and "items/s" in err and "ETA" in err
+    with ProgressBar("evaluate muct") as bar:
+        bar(0, None)
+        bar(2, 2)
+    err = capsys.readouterr().err
+    assert "evaluate muct" in err and "2/2" in err and "/s" not in err and "ETA" not in err
+    with ProgressBar("batch", "items", enabled=False) as bar:
+        bar(1, 2)
+    assert capsys.readouterr() == ("", "")

@@ -282,16 +282,16 @@ def test_progress_callback_counts_every_frame_without_rich(annotated_face, model
 
 
 def test_cli_frame_bar_draws_the_counts_on_stderr(capsys):
-    """The command line's bar (cli.photo._FrameBar), fed as track_video feeds it: drawn on
+    """The command line's bar (cli.photo._frame_bar), fed as track_video feeds it: drawn on
     stderr from the first call, stopped when its block ends, the last count shown."""
-    from candidefit.cli.photo import _FrameBar
+    from candidefit.cli.photo import _frame_bar
 
-    with _FrameBar() as bar:
+    with _frame_bar() as bar:
         for k in range(4):
             bar(k, 3)
     out, err = capsys.readouterr()
     assert out == "" and "tracking" in err and "3/3" in err
-    with _FrameBar():  # never called (no frame decoded): nothing drawn, nothing to stop
+    with _frame_bar():  # never called (no frame decoded): nothing drawn, nothing to stop
         pass
     assert capsys.readouterr() == ("", "")
 

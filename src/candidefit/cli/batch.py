@@ -13,11 +13,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import typer
 
-from candidefit.cli.common import JsonOpt, ModelOpt, cli_message, stderr_line, warning_line
+from candidefit.cli.common import JsonOpt, ModelOpt, ProgressBar, cli_message, stderr_line, warning_line
 from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.photo import (
     CameraOpt,
@@ -60,47 +59,9 @@ def _flags() -> Iterator[None]:
         raise (exc.with_param_name(flag) if flag else InputError(cli_message(exc), None, None, exc.param)) from None
 
 
-class _ItemsBar:
-    """The rich progress bar of ``batch`` on stderr: items done of the total, items/s, the ETA."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self._p: Any = None
-        self._task: Any = None
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        if self._p is None:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-            from rich.text import Text
-
-            class _Rate(TextColumn):
-                def render(self, task):  # noqa: D401 - rich API
-                    speed = task.finished_speed or task.speed
-                    return Text(f"{speed:.1f} items/s" if speed else "-- items/s")
-
-            self._p = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(), _Rate(""),
-                               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                               console=Console(stderr=True), transient=False)
-            self._p.start()
-            self._task = self._p.add_task("batch", total=total, completed=done)
-        self._p.update(self._task, completed=done, total=total)
-
-    def __enter__(self) -> _ItemsBar:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._p is not None:
-            self._p.stop()
+def _items_bar(enabled: bool) -> ProgressBar:
+    """The progress bar of ``batch`` on stderr: items done of the total, items/s, the ETA."""
+    return ProgressBar("batch", "items", eta=True, enabled=enabled)
 
 
 @_interruptible("the partitions written are kept; run the same command to resume")
@@ -146,7 +107,7 @@ def batch(
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
-    with _ItemsBar(progress and not json_out) as bar, _flags():
+    with _items_bar(progress and not json_out) as bar, _flags():
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(detector_name, upsample=upsample, cnn=cnn), all_faces=all_faces,
                       min_score=min_score,

@@ -1,17 +1,18 @@
 """Pieces shared by the command modules (:mod:`candidefit.cli.app`, :mod:`candidefit.cli.photo`,
 :mod:`candidefit.cli.evaluate`): the common options, the one-JSON-object printer and the
-one-line stderr messages."""
+one-line stderr messages, the one progress-bar builder."""
 
 from __future__ import annotations
 
 import json
 import re
 import sys
+from typing import Any
 
 import typer
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
-           "stderr_line"]
+           "stderr_line", "ProgressBar"]
 
 ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: see 'candidefit info').")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
@@ -73,3 +74,77 @@ def error_line(message: str) -> None:
 def warning_line(message: str) -> None:
     """``candidefit: warning: MESSAGE`` as one line on stderr (:func:`stderr_line`)."""
     stderr_line(f"candidefit: warning: {message}")
+
+
+class ProgressBar:
+    """A rich progress bar on stderr, as a ``progress(done, total)`` callback: ``LABEL``, the bar,
+    done/total, the rate (``UNIT/s``, when ``unit`` is given), the time elapsed and, with ``eta``,
+    the time remaining; drawn from the first call until the ``with`` block ends (never drawn when
+    nothing calls it, nor when ``enabled`` is false).
+
+    Parameters
+    ----------
+    label : str
+        The text before the bar.
+    unit : str, optional
+        What is counted, for the rate column (``frames`` → ``12.34 frames/s``); None: no rate column.
+    decimals : int
+        Digits after the point of the rate.
+    eta : bool
+        Also the time remaining (``ETA 0:00:12``).
+    transient : bool
+        Remove the bar when the block ends (else the last state stays on stderr).
+    enabled : bool
+        False: the callback does nothing.
+    """
+
+    def __init__(self, label: str, unit: str | None = None, *, decimals: int = 1, eta: bool = False,
+                 transient: bool = False, enabled: bool = True):
+        self.label, self.unit, self.decimals = label, unit, decimals
+        self.eta, self.transient, self.enabled = eta, transient, enabled
+        self._p: Any = None
+        self._task: Any = None
+
+    def __call__(self, done: int, total: int | None) -> None:
+        if not self.enabled:
+            return
+        if self._p is None:
+            self._start(done, total)
+        self._p.update(self._task, completed=done, total=total)
+
+    def _start(self, done: int, total: int | None) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            ProgressColumn,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+        from rich.text import Text
+
+        unit, decimals = self.unit, self.decimals
+
+        class _Rate(ProgressColumn):
+            def render(self, task):  # noqa: D401 - rich API
+                speed = task.finished_speed or task.speed
+                return Text(f"{speed:.{decimals}f} {unit}/s" if speed else f"-- {unit}/s")
+
+        columns: list[Any] = [TextColumn(self.label), BarColumn(), MofNCompleteColumn()]
+        if unit is not None:
+            columns.append(_Rate())
+        columns.append(TimeElapsedColumn())
+        if self.eta:
+            columns += [TextColumn("ETA"), TimeRemainingColumn()]
+        self._p = Progress(*columns, console=Console(stderr=True), transient=self.transient)
+        self._p.start()
+        self._task = self._p.add_task(self.label, total=total, completed=done)
+
+    def __enter__(self) -> ProgressBar:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._p is not None:
+            self._p.stop()

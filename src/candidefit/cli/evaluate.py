@@ -23,7 +23,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import warning_line
+from candidefit.cli.common import ProgressBar, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
@@ -137,14 +137,6 @@ def evaluate(
 ):
     """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
     from candidefit.evaluation.report import main_table, write_report
@@ -170,14 +162,9 @@ def evaluate(
     if detector != "dlib":
         raise InputError(f"--detector {detector} needs --data real")
     config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
-    with Progress(TextColumn("evaluate {task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=err, transient=True,
-                  disable=not err.is_terminal) as bar:  # no bar in a log file
-        task = bar.add_task(f"{config.data}", total=None)
-
-        def progress(done, total):
-            bar.update(task, completed=done, total=total)
-
+    with ProgressBar(f"evaluate {config.data}", eta=True, transient=True,
+                     enabled=err.is_terminal) as progress:  # no bar in a log file
+        progress(0, None)  # drawn from the start of the run
         result = run_evaluation(config, m, progress,
                                 warn=warning_line)
     if output is not None:

@@ -34,6 +34,7 @@ import typer
 from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
+    ProgressBar,
     cli_message,
     error_line,
     stderr_line,
@@ -370,41 +371,10 @@ def fit(
         raise typer.Exit(code)
 
 
-class _FrameBar:
-    """The rich progress bar of ``track`` (frames done of the total, frames per second) on stderr,
-    as the ``progress(done, total)`` callback of :func:`candidefit.photo.pipeline.track_video`;
-    drawn from the first call until the ``with`` block ends."""
-
-    def __init__(self):
-        self._p = None
-        self._task = None
-
-    def __call__(self, done: int, total: int | None) -> None:
-        if self._p is None:
-            self._start(total)
-        self._p.update(self._task, completed=done, total=total)
-
-    def _start(self, total: int | None) -> None:
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-        from rich.text import Text
-
-        class _Fps(TextColumn):
-            def render(self, task):  # noqa: D401 - rich API
-                speed = task.finished_speed or task.speed
-                return Text(f"{speed:.2f} frames/s" if speed else "-- frames/s")
-
-        self._p = Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), _Fps(""),
-                           TimeElapsedColumn(), console=Console(stderr=True), transient=False)
-        self._p.start()
-        self._task = self._p.add_task("track", total=total)
-
-    def __enter__(self) -> _FrameBar:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._p is not None:
-            self._p.stop()
+def _frame_bar() -> ProgressBar:
+    """The progress bar of ``track`` (frames done of the total, frames per second) on stderr, as
+    the ``progress(done, total)`` callback of :func:`candidefit.photo.pipeline.track_video`."""
+    return ProgressBar("tracking", "frames", decimals=2)
 
 
 @_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
@@ -510,7 +480,7 @@ def track(
                 def on_frame(index, face, count=count):
                     count(index, face)
                     _echo(pose_line(index, face, m.animation_unit_names))
-            with _FrameBar() as bar:
+            with _frame_bar() as bar:
                 res = track_video(video, detector, output, model=m, options=options, settle_frames=settle_frames,
                                   share_shape=share_shape, warm_start=warm_start, smooth=smooth,
                                   write_video=video_out,
