@@ -100,13 +100,14 @@ def test_write_image_roundtrip_png(tmp_path):
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["a.png"]  # no temporary left
 
 
-def test_write_image_unwritable_folder_names_it(tmp_path):
+def test_write_image_unwritable_folder_names_the_file(tmp_path):
     blocker = tmp_path / "file.txt"
     blocker.write_text("x")
     target = blocker / "out.png"  # parent is a file: cannot be created (even as root)
     with pytest.raises(InputError) as info:
         write_image(target, np.zeros((4, 4, 3), np.uint8))
-    assert info.value.path == str(blocker)
+    assert info.value.path == str(target)  # the one wording of util.atomic.cannot_write
+    assert str(info.value).startswith(f"{target}: cannot write: ")
 
 
 def test_write_image_bad_suffix_and_array(tmp_path):

@@ -201,3 +201,54 @@ def test_no_limit_and_the_other_readers_share_the_checks(tmp_path):
     os.mkfifo(tmp_path / "pipe.obj")
     exc = returns_within(5, read_mesh, tmp_path / "pipe.obj")
     assert isinstance(exc, InputError) and exc.message == "is a FIFO (named pipe), not a mesh file"
+
+
+def _writers(model_path):
+    """Every writer of one file, as (name, function of the target path)."""
+    import numpy as np
+
+    from candidefit.io.landmarks import write_pts
+    from candidefit.io.mesh import export_mesh
+    from candidefit.util.atomic import write_file
+
+    tri = np.array([[0, 1, 2]])
+    verts = np.eye(3)
+    out = [("write_file bytes", lambda p: write_file(p, b"x")),
+           ("write_file text", lambda p: write_file(p, "x")),
+           ("write_file callable", lambda p: write_file(p, lambda tmp: tmp.write_bytes(b"x"))),
+           ("install_model", lambda p: install_model(model_path, p)),
+           ("export_mesh", lambda p: export_mesh(verts, tri, p.with_suffix(".obj"))),
+           ("write_pts", lambda p: write_pts(p.with_suffix(".pts"), np.ones((3, 2))))]
+    from importlib.util import find_spec
+
+    if find_spec("cv2") is not None:  # not in the core environment
+        from candidefit.photo.imaging import write_image
+
+        out.append(("write_image", lambda p: write_image(p.with_suffix(".png"), np.zeros((4, 4, 3), np.uint8))))
+    return out
+
+
+def test_every_writer_says_cannot_write_the_same_way(tmp_path, model_path):
+    """One wording for a file the file system refuses (util.atomic.cannot_write): the target is a
+    folder, so the final rename fails; the error names the file, and no temporary file is left."""
+    for k, (name, write) in enumerate(_writers(model_path)):
+        target = tmp_path / str(k) / "taken"
+        for suffix in ("", ".obj", ".pts", ".png"):
+            target.with_suffix(suffix).mkdir(parents=True)
+        with pytest.raises(InputError) as exc:
+            write(target)
+        path = exc.value.path
+        assert path is not None and Path(path).parent == target.parent, name
+        assert str(exc.value) == f"{path}: cannot write: Is a directory", name
+        assert sorted(p.name for p in target.parent.iterdir()) == sorted(
+            "taken" + s for s in ("", ".obj", ".pts", ".png")), name  # no temporary file left
+
+
+def test_write_file_writes_what_it_is_given(tmp_path):
+    from candidefit.util.atomic import write_file
+
+    assert write_file(tmp_path / "a" / "b.bin", b"\x00\x01").read_bytes() == b"\x00\x01"
+    assert write_file(tmp_path / "t.txt", "caf\u00e9").read_bytes() == "caf\u00e9".encode()
+    p = write_file(tmp_path / "c.dat", lambda tmp: tmp.write_text(tmp.suffix))
+    assert p.read_text() == ".dat"  # the temporary file keeps the suffix
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["a", "c.dat", "t.txt"]

@@ -19,7 +19,7 @@ from typing import Any
 
 from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
-from candidefit.util.atomic import atomic_path, atomic_write_text, remove_stale_temp_files
+from candidefit.util.atomic import remove_stale_temp_files, write_file
 
 __all__ = ["MANIFEST", "Manifest", "load_manifest", "write_manifest", "done_keys", "failed_keys",
            "write_partition", "remove_dataset", "read", "remove_stale"]
@@ -64,7 +64,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
     if previous is not None:
         entries += [e for e in previous.get("units", []) if e.get("key") not in keys]
     m = Manifest(format=_FORMAT, fingerprint=fingerprint, settings=settings, units=entries, version=__version__)
-    atomic_write_text(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
+    write_file(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
     return m
 
 
@@ -91,11 +91,7 @@ def failed_keys(out: Path, keys: Iterable[str]) -> set[str]:
 
 def write_partition(out: Path, key: str, data: bytes) -> Path:
     """Write one partition's Parquet bytes atomically (temporary file, then rename)."""
-    path = Path(out) / key
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-    return path
+    return write_file(Path(out) / key, data)
 
 
 def remove_stale(out: Path) -> None:

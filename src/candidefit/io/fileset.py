@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from candidefit.errors import InputError
-from candidefit.util.atomic import _publishable, _unlink, temp_path
+from candidefit.util.atomic import _publishable, _unlink, cannot_write, temp_path
 from candidefit.util.signals import signals_deferred
 
 __all__ = [
@@ -177,7 +177,7 @@ class FileSet:
             for tmp in self._temps.values():
                 _publishable(tmp)
         except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror or exc}", target) from None
+            raise cannot_write(target, exc) from None
         new = set(self._temps)
         with signals_deferred(), _folder_lock(self.folder):
             old_manifests = [self.manifest, *self.previous]
@@ -190,7 +190,7 @@ class FileSet:
                         os.replace(tmp, self.folder / name)
                 os.replace(tmp_manifest, target)  # the commit
             except OSError as exc:
-                raise InputError(f"cannot write: {exc.strerror or exc}", target) from None
+                raise cannot_write(target, exc) from None
             self._temps = {}
             self.committed = True
             for m in self.previous:

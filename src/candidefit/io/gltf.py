@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 from candidefit.errors import InputError
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
-from candidefit.util.atomic import atomic_write_bytes
+from candidefit.util.atomic import write_file
 from candidefit.util.files import read_regular_file
 
 __all__ = [
@@ -291,7 +291,7 @@ def _animation(lib, blob: _Blob, track: MorphAnimation, k_a: int):
 
 def write_glb(path: str | Path, model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
               track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None) -> Path:
-    """Write :func:`glb_bytes` to ``path`` atomically (:func:`candidefit.util.atomic.atomic_write_bytes`).
+    """Write :func:`glb_bytes` to ``path`` atomically (:func:`candidefit.util.atomic.write_file`).
 
     Returns
     -------
@@ -307,7 +307,7 @@ def write_glb(path: str | Path, model: CandideModel, shape: Any, animation: Any,
 
 
 def save_glb(path: str | Path, data: bytes) -> Path:
-    """Write the glTF binary ``data`` to ``path`` atomically (:func:`candidefit.util.atomic.atomic_write_bytes`).
+    """Write the glTF binary ``data`` to ``path`` atomically (:func:`candidefit.util.atomic.write_file`).
 
     Parameters
     ----------
@@ -325,10 +325,7 @@ def save_glb(path: str | Path, data: bytes) -> Path:
     InputError
         The file cannot be written (naming it).
     """
-    try:
-        return atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror or exc}", path) from None
+    return write_file(path, data)
 
 
 def _cell(value: Any) -> float:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.util.atomic import atomic_path
+from candidefit.util.atomic import write_file
 from candidefit.util.text import (
     _csv_rows,
     _int_cell,
@@ -295,13 +295,7 @@ def write_pts(path, landmarks) -> Path:
     Path
     """
     text = format_pts(landmarks)
-    path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            tmp.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot write landmark file: {exc.strerror or exc}", path) from None
-    return path
+    return write_file(path, text)
 
 
 def _check_points(landmarks) -> np.ndarray:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.util.atomic import atomic_write_bytes
+from candidefit.util.atomic import write_file
 from candidefit.util.files import check_regular_file
 
 __all__ = ["MESH_FILE_TYPES", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh", "mesh_file_type"]
@@ -169,7 +169,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     triangles : array_like of int, shape (T, 3)
     path : str or Path
         Output file; parent directories are created. Written through a temporary file that is
-        renamed on success (:func:`candidefit.util.atomic.atomic_write_bytes`).
+        renamed on success (:func:`candidefit.util.atomic.write_file`).
     file_type : str, optional
         Overrides the type taken from ``path``'s suffix.
     vertex_colors : array_like, shape (N, 3) or (N, 4), optional
@@ -187,11 +187,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     """
     path = Path(path)
     data = mesh_bytes(vertices, triangles, mesh_file_type(path, file_type), vertex_colors, path)
-    try:
-        atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise InputError(f"cannot write mesh: {exc.strerror or exc}", path) from None
-    return path
+    return write_file(path, data)
 
 
 def read_mesh(path: str | Path):

@@ -120,14 +120,10 @@ def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
     Path
         Where the model was installed.
     """
-    from candidefit.util.atomic import atomic_write_bytes
+    from candidefit.util.atomic import write_file
 
     source = Path(source)
     data = _read_bytes(source)
     parse_wfm(data, source)  # validates; raises InputError naming the file and line
     dest = Path(dest) if dest is not None else user_model_path()
-    try:
-        atomic_write_bytes(dest, data)
-    except OSError as exc:
-        raise InputError(f"cannot write model: {exc.strerror or exc}", dest) from None
-    return dest
+    return write_file(dest, data)

@@ -19,7 +19,7 @@ from typing import Any, Literal
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.util.atomic import atomic_path, atomic_write_bytes
+from candidefit.util.atomic import atomic_path, cannot_write, write_file
 from candidefit.util.files import (
     DEFAULT_MAX_PIXELS,
     check_regular_file,
@@ -267,11 +267,7 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     """
     path = Path(path)
     data = encode_image(image, path.suffix, path)
-    try:
-        atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=path.parent) from None
-    return path
+    return write_file(path, data)
 
 
 # --------------------------------------------------------------------------- overlays
@@ -586,7 +582,7 @@ class VideoOverlayWriter:
         try:
             tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
         except OSError as exc:
-            raise InputError(f"cannot write into folder: {exc.strerror or exc}", path=self.path.parent) from None
+            raise cannot_write(self.path, exc) from None
         self._open = (stack, tmp)
         return tmp
 

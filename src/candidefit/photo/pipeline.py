@@ -43,10 +43,10 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import (
     TMP_PREFIX,
-    atomic_path,
-    atomic_write_text,
+    cannot_write,
     remove_stale_temp_files,
     temp_path,
+    write_file,
 )
 from candidefit.util.files import DEFAULT_MAX_PIXELS
 from candidefit.util.jsonable import to_jsonable
@@ -569,7 +569,7 @@ def _write_bytes(tmp: Path, data: bytes, shown_as: Path) -> None:
     try:
         tmp.write_bytes(data)
     except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror or exc}", shown_as) from None
+        raise cannot_write(shown_as, exc) from None
 
 
 # --------------------------------------------------------------------------- video tracking
@@ -1079,7 +1079,7 @@ def _write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: P
         if parquet_path is not None:
             _write_parquet(rows, columns, parquet_path)
     except OSError as exc:
-        raise InputError(f"cannot write table: {exc.strerror or exc}", shown_as) from None
+        raise cannot_write(shown_as, exc) from None
 
 
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
@@ -1092,21 +1092,12 @@ def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) 
     list of Path
         The files written.
     """
-    path = Path(path)
-    try:
-        atomic_write_text(path, _csv_text(rows, columns))
-    except OSError as exc:
-        raise InputError(f"cannot write table: {exc.strerror or exc}", path) from None
+    path = write_file(path, _csv_text(rows, columns))
     written = [path]
     if not _have_pyarrow():
         return written
     pq_path = path.with_suffix(".parquet")
-    try:
-        with atomic_path(pq_path) as tmp:
-            _write_parquet(rows, columns, tmp)
-    except OSError as exc:
-        raise InputError(f"cannot write table: {exc.strerror or exc}", pq_path) from None
-    written.append(pq_path)
+    written.append(write_file(pq_path, lambda tmp: _write_parquet(rows, columns, tmp)))
     return written
 
 

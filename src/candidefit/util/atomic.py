@@ -3,7 +3,8 @@
 - Temporary files are named ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` (:data:`TMP_PREFIX`, ASCII,
   the writing process's id): :func:`remove_stale_temp_files` removes those of processes that
   no longer run (a run killed with SIGKILL), never those of a running process.
-- :func:`atomic_path` writes one file atomically; :class:`FileSet` writes the files of one
+- :func:`atomic_path` writes one file atomically, :func:`write_file` too, a failure being one
+  :class:`~candidefit.errors.InputError` ``PATH: cannot write: REASON``; :class:`FileSet` writes the files of one
   result and commits them together, its JSON manifest last (the protocol is in
   :class:`FileSet`).
 - (Reading user-given input files safely is :mod:`candidefit.util.files`'s job.)
@@ -20,16 +21,19 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from candidefit.errors import InputError
 from candidefit.util.signals import signals_deferred
 
 __all__ = [
     "TMP_PREFIX",
     "atomic_write_text",
     "atomic_write_bytes",
+    "write_file",
+    "cannot_write",
     "atomic_path",
     "temp_path",
     "remove_stale_temp_files",
@@ -112,6 +116,55 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def cannot_write(path: str | Path, exc: OSError) -> InputError:
+    """The one error of a file that cannot be written: ``PATH: cannot write: REASON``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (named by the error's ``path``).
+    exc : OSError
+        Why (its ``strerror``, else its text).
+
+    Returns
+    -------
+    InputError
+    """
+    return InputError(f"cannot write: {exc.strerror or exc}", path)
+
+
+def write_file(path: str | Path, data: bytes | str | Callable[[Path], object]) -> Path:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_path`; missing folders are made).
+
+    Parameters
+    ----------
+    path : str or Path
+    data : bytes, str or callable(Path)
+        The bytes, UTF-8 text, or a function that writes the file at the path it is given (a
+        temporary file beside ``path``; e.g. an encoder that takes only a file name).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        ``PATH: cannot write: REASON`` (:func:`cannot_write`) when the file system refuses.
+    """
+    path = Path(path)
+    try:
+        if callable(data):
+            with atomic_path(path) as tmp:
+                data(tmp)
+        else:
+            atomic_write_bytes(path, data.encode("utf-8") if isinstance(data, str) else data)
+    except OSError as exc:
+        raise cannot_write(path, exc) from None
+    return path
 
 
 def _pid_running(pid: int) -> bool:

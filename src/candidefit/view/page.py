@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.view.scene import Scene, ViewFrame
 
@@ -158,11 +157,6 @@ def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
     InputError
         The file cannot be written (naming ``path``).
     """
-    from candidefit.util.atomic import atomic_write_text
+    from candidefit.util.atomic import write_file
 
-    path = Path(path)
-    try:
-        atomic_write_text(path, render_page(scene, model))
-    except OSError as exc:
-        raise InputError(f"cannot write the page: {exc.strerror or exc}", path) from None
-    return path
+    return write_file(path, render_page(scene, model))
