@@ -58,6 +58,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import atomic_write_text
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.workers import map_in_workers
 
 __all__ = [
     "StudyConfig",
@@ -176,63 +177,54 @@ def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequ
 # Running
 # ------------------------------------------------------------------------------------------
 
-_DATA: dict = {}
+class _StudyWorker:
+    """What each worker of the study holds (the ``state`` of
+    :func:`candidefit.util.workers.map_in_workers`, made once in this process): the model, its
+    Fitters, the two schemes and the three sets of faces (module docstring)."""
 
+    def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path,
+                 n_frontal: int):
+        from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
 
-def _load_faces(model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
-    from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
+        self.model = model
+        self.muct = muct68()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
+            faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces
+        self.frontal = paper_protocol_faces(faces, n_frontal)
+        keep = set(sorted({f.info.subject for f in faces})[::subject_step])
+        self.cameras = [f for f in faces if f.info.subject in keep]
+        self.ibug = get_scheme("ibug68", model)
+        self.synthetic = SyntheticGenerator(model, self.ibug, SyntheticConfig()).faces(face_seeds(seed, trials))
+        self.fitters = Fitters(model)
 
-    scheme = muct68()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
-        faces = read_muct(muct_path, scheme=scheme, warn=lambda msg: None).faces
-    frontal = paper_protocol_faces(faces, n_frontal)
-    subjects = sorted({f.info.subject for f in faces})[::subject_step]
-    keep = set(subjects)
-    cameras = [f for f in faces if f.info.subject in keep]
-    ibug = get_scheme("ibug68", model)
-    synth = SyntheticGenerator(model, ibug, SyntheticConfig()).faces(face_seeds(seed, trials))
-    return {"model": model, "muct": scheme, "ibug": ibug, "frontal": frontal, "cameras": cameras,
-            "synthetic": synth, "fitters": Fitters(model)}
-
-
-def _init(*args):
-    """Set up a process (a worker, or this one with ``jobs=1``): the three sets of faces."""
-    _DATA.update(_load_faces(*args))
-
-
-def _run_indexed(task: tuple[int, StudyConfig]) -> tuple[int, dict]:
-    """``(i, _run_config(config))`` of a worker's task ``(i, config)``."""
-    i, config = task
-    return i, _run_config(config)
-
-
-def _fit_muct(face, scheme, model, kw):
-    return _DATA["fitters"].fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(scheme), model,
+    def fit_muct(self, face, kw):
+        """The fit of one MUCT face (its available points) with the options ``kw``."""
+        return self.fitters.fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(self.muct), self.model,
                                           image_size=face.image_size, **kw)
 
 
-def _run_config(config: StudyConfig) -> dict:
+def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
+    """The measures (module docstring) of one configuration, on the worker's faces."""
     from candidefit.geometry.alignment import similarity_align
 
-    d = _DATA
-    model, kw = d["model"], config.options()
+    model, kw = d.model, config.options()
     t0 = time.perf_counter()
-    frontal = [_fit_muct(f, d["muct"], model, kw) for f in d["frontal"]]
-    cams = [_fit_muct(f, d["muct"], model, kw) for f in d["cameras"]]
+    frontal = [d.fit_muct(f, kw) for f in d.frontal]
+    cams = [d.fit_muct(f, kw) for f in d.cameras]
     used = model.used_vertices
     vmse, smse, sflip = [], [], []
-    for face in d["synthetic"]:
-        r = d["fitters"].fit_landmarks(face.landmarks, d["ibug"], model, image_size=face.image_size,
-                                       contour=face.contour, **kw)
+    for face in d.synthetic:
+        r = d.fitters.fit_landmarks(face.landmarks, d.ibug, model, image_size=face.image_size,
+                                    contour=face.contour, **kw)
         a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
         vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
         smse.append(r.mse_px2)
         sflip.append(r.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
-    shapes = _unmirrored_shapes(np.array([r.shape for r in cams]), [f.info.mirrored for f in d["cameras"]],
+    shapes = _unmirrored_shapes(np.array([r.shape for r in cams]), [f.info.mirrored for f in d.cameras],
                                 model.shape_unit_names)
-    subjects = [f.info.subject for f in d["cameras"]]
+    subjects = [f.info.subject for f in d.cameras]
     return {
         **asdict(config),
         "frontal_mse_per_face": [r.mse_px2 for r in frontal],
@@ -285,37 +277,16 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     model = model if model is not None else load_model()
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()
-    args = (model, subject_step, trials, seed, muct_path, frontal)
-    rows: list[Any] = [None] * len(configs)  # a dict per configuration, filled below
-    if jobs == 1:
-        from threadpoolctl import threadpool_limits
-
-        _init(*args)
-        with threadpool_limits(1):
-            for i, c in enumerate(configs):
-                rows[i] = _run_config(c)
-                if progress:
-                    progress(i + 1, len(configs))
-    else:
-        from contextlib import closing
-
-        from candidefit.util.workers import run_in_workers
-
-        # closing: an exception here (Ctrl-C during progress) also terminates the workers at once
-        done = run_in_workers(_run_indexed, list(enumerate(configs)), min(jobs, len(configs)),
-                              initializer=_init, initargs=args, what="a prior study")
-        with closing(done):
-            for n, (i, row) in enumerate(done, 1):
-                rows[i] = row
-                if progress:
-                    progress(n, len(configs))
-        _DATA.update(_load_faces(*args))  # the set sizes below
+    data = _StudyWorker(model, subject_step, trials, seed, muct_path, frontal)
+    # one configuration per chunk: a configuration is hundreds of fits, and the progress goes by them
+    rows: list[Any] = map_in_workers(_run_config, configs, min(jobs, len(configs)), state=data, chunk_size=1,
+                                     progress=progress, what="a prior study")
     ref = next((r for r in rows if r["method"] == "A6-WP"), None)
     for r in rows:
         r["frontal_below_a6_wp"] = None if ref is None else float(np.mean(
             np.array(r["frontal_mse_per_face"]) < np.array(ref["frontal_mse_per_face"])))
-    return {"rows": rows, "frontal_faces": len(_DATA["frontal"]), "camera_faces": len(_DATA["cameras"]),
-            "camera_subjects": len({f.info.subject for f in _DATA["cameras"]}),
+    return {"rows": rows, "frontal_faces": len(data.frontal), "camera_faces": len(data.cameras),
+            "camera_subjects": len({f.info.subject for f in data.cameras}),
             "synthetic_faces": trials, "seed": seed, "subject_step": subject_step,
             "wall_time_s": time.perf_counter() - t0}
 
