@@ -532,3 +532,26 @@ def test_cli_model_install(places, lines, tmp_path, capsys):
     assert str(dest) in out
     assert dest.read_bytes() == places["shared"].read_bytes()
     assert find_model() == dest
+
+
+def test_derived_names_and_used_vertices_are_computed_once_per_model(model, monkeypatch):
+    """The unit ids (regexes) and the used vertices are cached on the model object, not in a
+    module: the second access runs no regex, and another model gets its own values."""
+    import dataclasses
+
+    import candidefit.model.candide as candide
+
+    expected = model.animation_unit_ids
+    fresh = dataclasses.replace(model)  # a new object: nothing computed yet
+    calls = []
+    real = candide._unit_id
+    monkeypatch.setattr(candide, "_unit_id", lambda name: calls.append(name) or real(name))
+    ids = fresh.animation_unit_ids
+    assert len(calls) == fresh.n_animation_units and ids == expected
+    assert fresh.animation_unit_ids is ids and fresh.shape_unit_ids is fresh.shape_unit_ids
+    assert fresh.animation_unit_index("AUV11") == ids.index("AUV11")
+    assert len(calls) == fresh.n_animation_units + fresh.n_shape_units  # the shape ids, once
+    used = fresh.used_vertices
+    assert used is fresh.used_vertices and used.size == 104 and not used.flags.writeable
+    renamed = dataclasses.replace(model, animation_unit_names=("FAP 3 open jaw",) + model.animation_unit_names[1:])
+    assert renamed.animation_unit_ids[0] == "FAP3" and fresh.animation_unit_ids[0] == "AUV0"

@@ -152,18 +152,23 @@ class CandideModel:
         """Animation matrix ``A`` (3N x K_a)."""
         return self.animation_units
 
-    @property
+    @cached_property
     def used_vertices(self) -> np.ndarray:
-        """Sorted indices of the vertices that at least one triangle uses (104 of 113)."""
-        return np.unique(self.triangles)
+        """Sorted indices of the vertices that at least one triangle uses (104 of 113; computed
+        once per model, read-only)."""
+        used = np.unique(self.triangles)
+        used.setflags(write=False)
+        return used
 
-    @property
+    @cached_property
     def animation_unit_ids(self) -> tuple[str, ...]:
-        """Short ids of the animation units (``AUV0`` … ``AUV10``, ``FAP3`` … ``FAP64``)."""
+        """Short ids of the animation units (``AUV0`` … ``AUV10``, ``FAP3`` … ``FAP64``; computed
+        once per model)."""
         return tuple(_unit_id(n) for n in self.animation_unit_names)
 
-    @property
+    @cached_property
     def shape_unit_ids(self) -> tuple[str, ...]:
+        """Short ids of the shape units (their names: :func:`_unit_id`; computed once per model)."""
         return tuple(_unit_id(n) for n in self.shape_unit_names)
 
     def animation_unit_index(self, name: str) -> int:
