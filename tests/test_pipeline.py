@@ -251,6 +251,8 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     assert len(frames) == 5
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["clip_track.csv", "clip_track.json", "clip_overlay.mp4"] + (["clip_track.parquet"] if _has_pyarrow() else []))
+    manifest = json.loads((out / "clip_track.json").read_text())  # names the model tracked with
+    assert manifest["model_fingerprint"] == res.summary()["model_fingerprint"] == model.fingerprint
     if _has_pyarrow():  # the Parquet table holds the same rows and columns as the CSV
         import pyarrow.parquet as pq
 

@@ -198,6 +198,20 @@ def test_from_dict_round_trips(model, fits, kind):
     assert back.image_size == SIZE
 
 
+def test_the_json_names_the_model_and_from_dict_checks_it(model, fits):
+    """``model_fingerprint`` is the fitted model's; from_dict refuses another model's result
+    (one InputError naming the key) and accepts an old result without the key."""
+    d = fits["projective"].to_dict()
+    assert d["model_fingerprint"] == model.fingerprint and len(d["model_fingerprint"]) == 64
+    with pytest.raises(InputError, match=r"^the result's model_fingerprint 000000000000\.\.\. is not the model's "
+                                         rf"\({model.fingerprint[:12]}\.\.\.\)") as exc:
+        FitResult.from_dict({**d, "model_fingerprint": "0" * 64}, model)
+    assert exc.value.param == "model"
+    old = {k: v for k, v in d.items() if k != "model_fingerprint"}  # written before the key existed
+    back = FitResult.from_dict(old, model)
+    assert back.to_dict() == d  # the model given is then taken to be the result's
+
+
 def test_from_dict_keeps_a_missing_pose_and_its_warning(model, fits):
     good = fits["projective"]
     deep = dataclasses.replace(good, mesh=dataclasses.replace(good.mesh,
@@ -236,6 +250,7 @@ def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
     face = saved["faces"][0]
     assert r.to_dict() == {k: face[k] for k in r.to_dict()}
     assert r.method == "DLT-S-lambda" and r.has_pose and r.image_size == (817, 1024)
+    assert face["model_fingerprint"] == model.fingerprint
     # the mesh written beside it is the reloaded result's camera-coordinate mesh
     from candidefit.io.mesh import read_mesh
 

@@ -205,6 +205,18 @@ def test_bad_files_are_one_line(tmp_path, model_path, capsys, name, text, expect
     assert rc == 2 and err.count("\n") == 1 and expected in err, err
 
 
+def test_a_track_of_another_model_is_one_line_naming_its_manifest(tmp_path, model, model_path, einstein, capsys):
+    table = write_track(einstein[1], model, tmp_path, n=2)
+    manifest = table.with_suffix(".json")
+    manifest.write_text(json.dumps({"video": "clip.mp4", "model_fingerprint": "f" * 64}), encoding="utf-8")
+    rc, err = _run(["view", str(table), "--model", str(model_path)], capsys)
+    assert rc == 2 and err.count("\n") == 1
+    assert err == (f"candidefit: error: {manifest}: a track of another model (fingerprint ffffffffffff, the "
+                   f"model's is {model.fingerprint[:12]})\n")
+    manifest.write_text(json.dumps({"video": "clip.mp4", "model_fingerprint": model.fingerprint}), encoding="utf-8")
+    assert len(load_scene(table, model).frames) == 2  # its own model: viewed (the video is missing: a note)
+
+
 def test_a_table_without_a_unit_column_names_it(tmp_path, model, model_path, einstein, capsys):
     path = write_track(einstein[1], model, tmp_path, n=2)
     broken = _rewrite_header(path, tmp_path / "broken.csv", drop=("animation:AUV11 Jaw drop (AU26/27)",))

@@ -542,6 +542,7 @@ class _Prepared:
         fields = dict(
             shape_names=model.shape_unit_names, animation_names=model.animation_unit_names,
             shape_ids=model.shape_unit_ids, animation_ids=model.animation_unit_ids,
+            model_fingerprint=model.fingerprint,
             estimated_shape=tuple(int(i) for i in setup.free if i < ks),
             estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
             non_estimable_shape=setup.shape_split.non_estimable,

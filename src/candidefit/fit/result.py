@@ -74,6 +74,9 @@ class FitParameters:
         Indices of the parameters no feature-point vertex depends on.
     shape_subsets, animation_subsets : tuple of tuple of int
         The subsets ``U_k`` used (one subset of everything when subsets are off).
+    model_fingerprint : str or None
+        :attr:`CandideModel.fingerprint <candidefit.model.candide.CandideModel.fingerprint>` of
+        the model fitted (None when not known).
     """
 
     shape: np.ndarray
@@ -88,6 +91,7 @@ class FitParameters:
     non_estimable_animation: tuple[int, ...] = ()
     shape_subsets: tuple[tuple[int, ...], ...] = ()
     animation_subsets: tuple[tuple[int, ...], ...] = ()
+    model_fingerprint: str | None = None
 
     @classmethod
     def for_model(cls, model: CandideModel, shape: Any, animation: Any, **indices: Any) -> FitParameters:
@@ -109,7 +113,8 @@ class FitParameters:
         """
         return cls(np.asarray(shape, dtype=float), np.asarray(animation, dtype=float),
                    model.shape_unit_names, model.animation_unit_names,
-                   model.shape_unit_ids, model.animation_unit_ids, **indices)
+                   model.shape_unit_ids, model.animation_unit_ids, **indices,
+                   model_fingerprint=model.fingerprint)
 
     def shape_index(self, key: str) -> int:
         """Index of the shape unit named ``key`` (name or short id, case and spaces ignored).
@@ -585,6 +590,7 @@ class FitResult:
         """The JSON form (plain types only; non-finite values are None)."""
         p, g, m = self.parameters, self.diagnostics, self.mesh
         d = {
+            "model_fingerprint": p.model_fingerprint,
             "method": self.method,
             "camera": self.camera.to_dict(),
             "pose": self.pose_dict(),
@@ -632,7 +638,9 @@ class FitResult:
 
         The parameters, camera (:func:`~candidefit.geometry.cameras.camera_from_dict`),
         diagnostics, feature points, head pose and warnings come from ``d``; the mesh ``v̂`` is
-        rebuilt from ``model`` (Eq. 1, :meth:`~candidefit.model.candide.CandideModel.deform`).
+        rebuilt from ``model`` (Eq. 1, :meth:`~candidefit.model.candide.CandideModel.deform`). A
+        ``model_fingerprint`` in ``d`` must be ``model``'s (files written before it was recorded
+        have none and are accepted).
         ``None`` (a non-finite value in JSON) becomes NaN. ``from_dict(r.to_dict()).to_dict()``
         equals ``r.to_dict()``.
 
@@ -653,8 +661,8 @@ class FitResult:
         Raises
         ------
         InputError
-            On a missing key, a bad value, a face index out of range, or units that are not the
-            model's (the message names the key).
+            On a missing key, a bad value, a face index out of range, a ``model_fingerprint``
+            or units that are not the model's (the message names the key).
         """
         d = _face_dict(d, face)
         if model is None:
@@ -731,7 +739,16 @@ def _split_warnings(strings: list) -> tuple[tuple[FitWarning, ...], _HeadPose | 
     return tuple(warns[:k]), failed, numeric
 
 
+def _check_fingerprint(d: Mapping, model: CandideModel) -> None:
+    """Refuse a result whose ``model_fingerprint`` (when it has one) is not ``model``'s."""
+    fp = d.get("model_fingerprint")
+    if fp is not None and fp != model.fingerprint:
+        raise InputError(f"the result's model_fingerprint {str(fp)[:12]}... is not the model's "
+                         f"({model.fingerprint[:12]}...): pass the model it was fitted with", param="model")
+
+
 def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:
+    _check_fingerprint(d, model)
     idx_s, idx_a = model.shape_unit_index, model.animation_unit_index
     est, sub = d["estimable"], d["subsets"]
     shape = _by_name(d["shape"], model.shape_unit_names, "shape")

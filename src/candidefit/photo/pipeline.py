@@ -1133,6 +1133,9 @@ class TrackResult:
         ``total`` (wall time of the frame loop, decoding and writing included).
     detect_every : int
         The detection interval used (1 when the detector cannot place landmarks in a box).
+    model_fingerprint : str or None
+        :attr:`CandideModel.fingerprint <candidefit.model.candide.CandideModel.fingerprint>` of
+        the model tracked with.
     """
 
     rows: list
@@ -1146,6 +1149,7 @@ class TrackResult:
     redetected: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
     detect_every: int = 1
+    model_fingerprint: str | None = None
 
     @property
     def n_frames(self) -> int:
@@ -1185,13 +1189,14 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: counts (``warm_start_rejected``: frames refitted cold;
+        """JSON-able summary: ``model_fingerprint``, counts (``warm_start_rejected``: frames refitted cold;
         ``frames_detected``: frames scanned by the face detector), ``complete``,
         ``interrupted_by``, shared shape, per-stage ``timing`` (seconds and frames per second),
         files, warnings."""
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({"frames": self.n_frames, "frames_with_face": self.n_found,
+        return to_jsonable({"model_fingerprint": self.model_fingerprint,
+                       "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
                        "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
@@ -1403,7 +1408,8 @@ def track_video(
             raise
         finally:
             frames.close()
-        extra = {"redetected": redetected, "timing": stages, "detect_every": policy.every}
+        extra = {"redetected": redetected, "timing": stages, "detect_every": policy.every,
+                 "model_fingerprint": model.fingerprint}
         try:
             return _commit_track(fset, writer, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
                                  interrupted, extra, exports)

@@ -342,8 +342,9 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
         raise InputError("the track table has no frame rows", path)
     notes: list[str] = []
     strict = background is not None
+    video, note = _track_video(path, model)
     if background is None:
-        background, note = _track_video(path)
+        background = video
         notes.extend(note)
     bg = _load_background(background, notes, strict)
     image_size = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
@@ -351,16 +352,21 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     return Scene(path.name, "track", frames, image_size, bg, tuple(notes))
 
 
-def _track_video(path: Path) -> tuple[Path | None, list[str]]:
+def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str]]:
     """The video of a track table, named by the manifest beside it (``X_track.csv`` →
-    ``X_track.json``; ``X_track.partial.csv`` → ``X_track.partial.json``)."""
+    ``X_track.json``; ``X_track.partial.csv`` → ``X_track.partial.json``), whose
+    ``model_fingerprint`` (when it has one) must be ``model``'s."""
     manifest = path.with_suffix(".json")
     if not manifest.is_file():
         return None, [f"no manifest {manifest.name} beside the table: no video frame shown"]
     try:
-        video = json.loads(manifest.read_text(encoding="utf-8")).get("video")
+        doc = json.loads(manifest.read_text(encoding="utf-8"))
+        video, fp = doc.get("video"), doc.get("model_fingerprint")
     except (OSError, ValueError, AttributeError):
         return None, [f"the manifest {manifest.name} cannot be read: no video frame shown"]
+    if fp is not None and fp != model.fingerprint:
+        raise InputError(f"a track of another model (fingerprint {str(fp)[:12]}, the model's is "
+                         f"{model.fingerprint[:12]})", manifest)
     found = _beside(path, str(video)) if video else None
     return (found, []) if found is not None else (None, [f"the video {video} was not found"])
 
