@@ -15,6 +15,7 @@ pytest.importorskip("dlib")
 
 from candidefit.cli.common import cli_message  # noqa: E402
 from candidefit.cli.photo import demo, find_demo_images, fit, track  # noqa: E402
+from candidefit.cli.view import view  # noqa: E402
 from candidefit.errors import InputError  # noqa: E402
 from candidefit.io.landmarks import inter_ocular_distance, read_landmarks  # noqa: E402
 from candidefit.photo.imaging import VideoOverlayWriter, read_image, write_image  # noqa: E402
@@ -23,6 +24,7 @@ app = typer.Typer(pretty_exceptions_enable=False)
 app.command()(fit)
 app.command()(track)
 app.command()(demo)
+app.command()(view)
 
 
 class Run:
@@ -87,6 +89,18 @@ def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
     d = json.loads(r.stdout)
     assert [len(e["faces"]) for e in d["images"]] == [0, 1, 0, 0]
     assert [("error" in e) for e in d["images"]] == [True, False, True, True]
+    # view takes this output with --image K: the fitted photo, or one line for the others
+    out = tmp_path / "several.json"
+    out.write_text(r.stdout, encoding="utf-8")
+    page = Run(["view", out, "--image", "1", "-o", tmp_path / "page.html"])
+    assert page.code == 0 and (tmp_path / "page.html").stat().st_size > 10_000, page.stderr
+    assert page.stderr.splitlines()[-1].startswith(f"wrote {tmp_path / 'page.html'} (1 frame(s), photo)")
+    for k, expected in (("4", f"{out}: --image 4 asked for, but the file holds the results of 4 photos"),
+                        ("0", f"{out}: photo 0 ({bad_inputs['text']}) was not fitted: ")):
+        bad = Run(["view", out, "--image", k, "-o", tmp_path / "bad.html"])
+        assert bad.code == 2 and len(bad.error_lines) == 1 and bad.error_lines[0].startswith(
+            f"candidefit: error: {expected}"), bad.error_lines
+    assert not (tmp_path / "bad.html").exists()
     lines = r.error_lines
     assert len(lines) == 3
     assert "notes.jpg" in lines[0] and "not an image" in lines[0]

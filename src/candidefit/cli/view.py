@@ -18,14 +18,16 @@ __all__ = ["view"]
 
 
 def view(
-    source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o) or a NAME_track.csv "
-                                  "(candidefit track; long or short column names)."),
+    source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o; or fit --json's output) or a "
+                                  "NAME_track.csv (candidefit track; long or short column names)."),
     output: Path | None = typer.Option(None, "--output", "-o",
                                        help="The HTML file to write (default: SOURCE with the suffix .html)."),
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
                                "Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
     face: int = typer.Option(0, "--face", help="Which face of a photo result (0: the picked face)."),
+    image: int = typer.Option(0, "--image", help="Which photo of a fit --json output of several photos "
+                              "({\"images\": [...]}; 0: the first)."),
     background: Path | None = typer.Option(None, "--background",
                                            help="Photo or video (first frame) under the mesh, instead of the "
                                            "one the result or the track's manifest names."),
@@ -39,9 +41,9 @@ def view(
 
     m = load_model(model)
     try:
-        scene = load_scene(source, m, face=face, background=background)
-    except InputError as exc:  # the library's 'face' is this command's --face
-        raise exc.with_param_name("--face") if exc.param == "face" else exc from None
+        scene = load_scene(source, m, face=face, background=background, image=image)
+    except InputError as exc:  # the library's 'face' and 'image' are this command's --face and --image
+        raise exc.with_param_name(f"--{exc.param}") if exc.param in ("face", "image") else exc from None
     for note in scene.notes:
         warning_line(f"{source}: {note}")
     out = output if output is not None else source.with_suffix(".html")

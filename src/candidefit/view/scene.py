@@ -167,10 +167,29 @@ def _model_check(path: Path, d: Mapping, model: CandideModel) -> None:
 _RESULT_KEYS = ("camera", "shape", "animation", "e_flip", "reprojection_rmse_px")
 
 
+def _image_entry(path: Path, doc: Mapping, image: int) -> Mapping:
+    """Photo ``image`` of ``candidefit fit --json``'s output for several photos
+    (``{"images": [...]}``, one object per photo as ``NAME.json``); ``doc`` itself otherwise
+    (then only ``image`` 0 or -1 exists)."""
+    entries = doc.get("images") if "images" in doc and "faces" not in doc and "camera" not in doc else [doc]
+    if not isinstance(entries, list) or not entries:
+        raise InputError("the file holds no photo's result ('images' is empty or not a list)", path)
+    if not -len(entries) <= image < len(entries):
+        raise InputError(f"image {image} asked for, but the file holds the results of {len(entries)} "
+                         f"photo{'s' if len(entries) != 1 else ''}", path, param="image")
+    entry = entries[image]
+    if not isinstance(entry, Mapping):
+        raise InputError(f"not a candidefit result: photo {image} of 'images' is not an object", path)
+    if entry.get("error") and not entry.get("faces"):
+        raise InputError(f"photo {image} ({entry.get('image')}) was not fitted: {entry['error']}", path)
+    return entry
+
+
 def read_result(path: str | Path, model: CandideModel, face: int = 0,
-                background: str | Path | None = None) -> Scene:
-    """The scene of face ``face`` of a ``candidefit fit -o`` result (``NAME.json``) or of a
-    :meth:`~candidefit.fit.result.FitResult.to_dict` JSON.
+                background: str | Path | None = None, image: int = 0) -> Scene:
+    """The scene of face ``face`` of a ``candidefit fit -o`` result (``NAME.json``), of a
+    :meth:`~candidefit.fit.result.FitResult.to_dict` JSON, or of photo ``image`` of ``candidefit
+    fit --json``'s output for several photos (``{"images": [...]}``).
 
     Parameters
     ----------
@@ -181,6 +200,8 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         Which face of the file's ``faces``.
     background : str or Path, optional
         The photo (default: the file's ``image``, as given or beside the JSON).
+    image : int
+        Which photo of an ``images`` list (negative: from the end).
 
     Returns
     -------
@@ -189,8 +210,9 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     Raises
     ------
     InputError
-        Not JSON, not a candidefit result (naming the missing key), a face out of range, or a
-        result of another model (naming ``path``).
+        Not JSON, not a candidefit result (naming the missing key), a face or an image out of
+        range (``param`` ``face``, ``image``), a photo that was not fitted, or a result of another
+        model (naming ``path``).
     """
     from candidefit.fit.result import FitResult
 
@@ -199,6 +221,8 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         doc = json.loads(_read_text(path, "result file"))
     except json.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc.msg}", path, exc.lineno) from None
+    if isinstance(doc, Mapping):
+        doc = _image_entry(path, doc, image)
     if not isinstance(doc, Mapping) or not ("faces" in doc or "camera" in doc):
         hint = " (a track manifest: view its NAME_track.csv)" if isinstance(doc, Mapping) and "video" in doc else ""
         raise InputError(f"not a candidefit result: no 'faces' or 'camera'{hint}", path)
@@ -437,13 +461,14 @@ def _with_background(scene: Scene, background: str | Path | None, notes: list[st
 
 #: The reader of each input suffix: ``reader(path, model, face=..., background=...)``.
 READERS: dict[str, Callable[..., Scene]] = {
-    ".json": lambda path, model, face=0, background=None: read_result(path, model, face, background),
-    ".csv": lambda path, model, face=0, background=None: read_track(path, model, background),
+    ".json": lambda path, model, face=0, background=None, image=0: read_result(path, model, face, background,
+                                                                               image),
+    ".csv": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
 }
 
 
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
-               background: str | Path | None = None) -> Scene:
+               background: str | Path | None = None, image: int = 0) -> Scene:
     """The scene of a result JSON or a track CSV (by suffix, :data:`READERS`).
 
     Parameters
@@ -452,6 +477,8 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
     model : CandideModel
     face : int
         Which face of a photo result.
+    image : int
+        Which photo of a result of several photos (``candidefit fit --json``'s ``images``).
     background : str or Path, optional
         A photo or video to show under the mesh instead of the one the input names (one
         given here that cannot be read is an error; a missing default is a note).
@@ -470,4 +497,4 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
     if reader is None:
         raise InputError(f"cannot view a {path.suffix or 'suffix-less'} file: give a result .json "
                          "(candidefit fit -o) or a track .csv (candidefit track)", path)
-    return reader(path, model, face=face, background=background)
+    return reader(path, model, face=face, background=background, image=image)
