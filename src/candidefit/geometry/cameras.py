@@ -908,7 +908,7 @@ class ProjectiveCamera(_CameraBase):
     @classmethod
     def _trusted(cls, P: np.ndarray) -> ProjectiveCamera:
         """Construct without validation (no rank check). Superseded by :meth:`stepped` and
-        :meth:`reestimated`; kept while fit/solver.py still calls it."""
+        :meth:`reestimated`; nothing in the package calls it any more (fit/solver.py no longer does)."""
         P = np.array(P, dtype=float).reshape(3, 4)
         P.setflags(write=False)
         return _unchecked(cls, P=P)
