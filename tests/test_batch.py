@@ -413,3 +413,95 @@ def test_fingerprint_and_manifest(tmp_path):
     (tmp_path / MANIFEST).write_text('{"format": "something else"}')
     with pytest.raises(InputError, match="not a candidefit batch manifest"):
         load_manifest(tmp_path)
+
+
+# ------------------------------------------------------------------ videos in frame ranges
+
+
+@pytest.fixture(scope="module")
+def small_clip(shared_dir, tmp_path_factory):
+    """11 frames (Motion-JPEG AVI) of obama.jpg's face, cropped and halved, moved 2 px a frame;
+    and an MPEG-4 Part 2 copy (key frames every few frames: seeking decodes from one)."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from videos import shifted_clip
+
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    img = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    folder = tmp_path_factory.mktemp("video")
+    avi = shifted_clip(img, 11, folder / "clip.avi")
+    mp4 = folder / "clip.mp4"
+    w = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), 10, (img.shape[1], img.shape[0]))
+    for k in range(11):
+        w.write(np.roll(img, 2 * k, axis=1))
+    w.release()
+    return avi, mp4
+
+
+def _video_rows(units, state, config):
+    return [{k: v for k, v in r.items() if k not in TIMES + ("chunk", "row")}
+            for u in units for r in u.rows(state, config)]
+
+
+def test_a_video_is_cut_into_frame_ranges_whose_rows_are_the_whole_videos(small_clip, model):
+    """11 frames in units of 3 (every 2nd frame): ranges 0-3, 3-6, 6-end; the frames and their
+    counts add up; read in partition order their rows are the rows of the whole video (the one
+    unit of earlier releases), for a Motion-JPEG and an MPEG-4 file."""
+    from candidefit.batch.units import VideoFile, VideoRange
+
+    state = WorkerState(model)
+    for clip in small_clip:
+        config = BatchConfig(every=2, video_chunk=3)
+        units = plan_units([clip], config, lambda _m: None)
+        assert [type(u) for u in units] == [VideoRange] * 3
+        assert [(u.chunk, u.start, u.stop) for u in units] == [(0, 0, 3), (1, 3, 6), (2, 6, None)]
+        assert [u.n_items for u in units] == [2, 1, 3] and len({u.key for u in units}) == 3
+        whole = VideoFile(units[0].input, str(clip), 0, every=2, frames=11)
+        assert whole.n_items == sum(u.n_items for u in units) == 6
+        expected = _video_rows([whole], state, config)
+        assert [r["frame"] for r in expected] == [0, 2, 4, 6, 8, 10] and all(r["face"] == 0 for r in expected)
+        got = _video_rows(units, state, config)
+        assert len(got) == 6
+        for a, b in zip(got, expected, strict=True):
+            assert a.keys() == b.keys()
+            assert all(a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k]))
+                       for k in a), clip
+    # a range past the end of the frames (a container that declares too many): no rows, no error
+    past = VideoRange(units[0].input, str(small_clip[0]), 3, every=1, frames=20, start=15, stop=None)
+    assert past.rows(state, BatchConfig()) == []
+    # the default: 3,000 frames a unit; the fingerprint is that of earlier releases
+    assert [(u.start, u.stop) for u in plan_units([small_clip[0]], BatchConfig(), lambda _m: None)] == [(0, None)]
+    assert "video_chunk" not in BatchConfig().fingerprint_fields()
+    assert BatchConfig(video_chunk=3).fingerprint() != BatchConfig().fingerprint()
+
+
+def test_video_ranges_resume_and_an_old_whole_video_partition_is_kept(scheduler, small_clip, model, tmp_path):
+    """On the cluster: the ranges' partitions; one removed (a run killed before it was written) is
+    the only unit the same command runs again, and the dataset is the same row by row. A dataset
+    of an earlier release (the video as one VideoFile unit) resumes as it was made: nothing run,
+    no range added beside its partition."""
+    from candidefit.batch.units import VideoFile
+    from candidefit.batch.work import run_unit
+
+    clip = small_clip[1]
+    out = tmp_path / "ranges"
+    kw = dict(scheduler=scheduler, every=2, video_chunk=3, model=model, warn=lambda _m: None)
+    first = batch.run([clip], out, **kw)
+    assert (first.units, first.units_run, first.faces, first.failures) == (3, 3, 6, 0)
+    df = batch.read(out)
+    assert df.frame.tolist() == [0, 2, 4, 6, 8, 10] and df.chunk.tolist() == [0, 0, 1, 2, 2, 2]
+    (out / f"input={input_slug(str(clip))}" / "part-00001.parquet").unlink()
+    again = batch.run([clip], out, **kw)
+    assert (again.units_run, again.faces) == (1, 6)
+    _same(batch.read(out), df)
+
+    old = tmp_path / "old"
+    config = BatchConfig(every=2)
+    whole = VideoFile(input_slug(str(clip)), str(clip), 0, every=2, frames=11)
+    write_manifest(old, config.fingerprint(), config.fingerprint_fields(), [whole], None)
+    (old / whole.key).parent.mkdir(parents=True)
+    (old / whole.key).write_bytes(run_unit(whole, config, model))
+    resumed = batch.run([clip], old, scheduler=scheduler, every=2, model=model, warn=lambda _m: None)
+    assert (resumed.units, resumed.units_run, resumed.faces) == (1, 0, 6)
+    assert [e["kind"] for e in load_manifest(old)["units"]] == ["VideoFile"]
+    assert batch.read(old).frame.tolist() == [0, 2, 4, 6, 8, 10]

@@ -232,6 +232,36 @@ def test_video_roundtrip(tmp_path, suffix):
     assert np.all(np.abs(means - frames.reshape(7, -1).mean(axis=1)) < 8)  # lossy but faithful
 
 
+@pytest.mark.parametrize("suffix", [".mp4", ".avi"])
+def test_video_frames_from_a_start_frame_are_those_read_from_the_beginning(tmp_path, suffix, monkeypatch):
+    """``iter_video_frames(path, start)``: the same indices, times and pixels as reading from frame
+    0 (sought; and frame by frame where the capture cannot seek); past the end one error naming
+    the frame; a negative start names ``start``."""
+    import cv2
+
+    path = tmp_path / f"clip{suffix}"
+    with VideoOverlayWriter(path, fps=10.0) as w:
+        for f in _synthetic_frames(30):
+            w.write(f)
+    every = [(i, t, f.copy()) for i, t, f in iter_video_frames(path)]
+    assert len(every) == 30
+
+    def check(start):
+        got = list(iter_video_frames(path, start))
+        assert [(i, t) for i, t, _ in got] == [(i, t) for i, t, _ in every[start:]]
+        assert all(np.array_equal(f, g) for (_, _, f), (_, _, g) in zip(got, every[start:], strict=True))
+
+    for start in (1, 13, 29):
+        check(start)
+    monkeypatch.setattr(cv2.VideoCapture, "set", lambda self, prop, value: False)  # a capture that cannot seek
+    check(17)
+    with pytest.raises(InputError, match="no decodable frame at frame 30 or after it") as exc:
+        iter_video_frames(path, 30)
+    assert exc.value.path == str(path)
+    with pytest.raises(InputError, match="start must be a frame index >= 0, got -1"):
+        iter_video_frames(path, -1)
+
+
 def test_video_writer_failure_leaves_no_file(tmp_path):
     path = tmp_path / "clip.mp4"
     with pytest.raises(RuntimeError):

@@ -4,7 +4,9 @@
   cut into chunks of ``chunk_size`` rows;
 - a ``.pts`` or ``.json`` file is one face's landmarks, with the photo of the same stem beside
   it (or the given image size);
-- a video file (:data:`VIDEO_SUFFIXES`) is one unit (every ``every``-th frame);
+- a video file (:data:`VIDEO_SUFFIXES`) is cut into units of ``video_chunk`` frames
+  (:class:`~candidefit.batch.units.VideoRange`; every ``every``-th frame; the last unit runs to
+  the end whatever the container declares);
 - a photo (:data:`IMAGE_SUFFIXES`) is one unit; a folder is searched recursively for photos and
   videos (by extension, in sorted order), its photos cut into chunks.
 
@@ -27,6 +29,7 @@ from candidefit.batch.units import (
     PhotoChunk,
     SkippedRows,
     VideoFile,
+    VideoRange,
     WorkUnit,
     frames_of,
 )
@@ -34,7 +37,7 @@ from candidefit.batch.work import BatchConfig
 from candidefit.errors import InputError
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units",
-           "PHOTOS_PER_CHUNK"]
+           "PHOTOS_PER_CHUNK", "keep_whole_videos"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -94,6 +97,41 @@ def _muct_units(source: str, config: BatchConfig, warn: Callable[[str], None]) -
     return out
 
 
+def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:
+    """A video's units: ranges of ``config.video_chunk`` frames of the ``n`` its container
+    declares, ``n // video_chunk`` of them (at least one), the last one to the end."""
+    slug, n, size = input_slug(source), frames_of(Path(source)), config.video_chunk
+    count = max(1, n // size)
+    return [VideoRange(slug, source, c, every=config.every, frames=n, start=c * size,
+                       stop=(c + 1) * size if c < count - 1 else None) for c in range(count)]
+
+
+def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
+    """``units`` with each video that an earlier run planned as one :class:`VideoFile` (a
+    dataset made before videos were split; its manifest's unit ``kind``) planned so again: its
+    partition ``part-00000`` then means the same frames as on disk.
+
+    Parameters
+    ----------
+    units : list of WorkUnit
+        A plan (:func:`plan_units`).
+    previous_units : iterable of dict
+        The ``units`` of the dataset's manifest (``key``, ``kind``).
+
+    Returns
+    -------
+    list of WorkUnit
+    """
+    whole = {e.get("key") for e in previous_units if e.get("kind") == VideoFile.__name__}
+    out: list[WorkUnit] = []
+    for u in units:
+        if not (isinstance(u, VideoRange) and u.input_key(0) in whole):
+            out.append(u)
+        elif u.chunk == 0:
+            out.append(VideoFile(u.input, u.source, 0, every=u.every, frames=u.frames))
+    return out
+
+
 def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
     """The units of one input argument."""
     path = Path(source)
@@ -107,7 +145,7 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
         units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]))
                                  for c, k in enumerate(range(0, len(photos), n))]
         for v in videos:
-            units.append(VideoFile(input_slug(v), v, 0, every=config.every, frames=frames_of(Path(v))))
+            units += _video_units(v, config)
         return units
     if not path.exists():
         raise InputError("no such file or folder", source)
@@ -117,7 +155,7 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
         return [LandmarkFile(slug, source, 0, image=_photo_beside(path), image_size=config.image_size,
                              scheme=config.scheme)]
     if suffix in VIDEO_SUFFIXES:
-        return [VideoFile(slug, source, 0, every=config.every, frames=frames_of(path))]
+        return _video_units(source, config)
     if suffix in IMAGE_SUFFIXES:
         return [PhotoChunk(slug, source, 0, files=(source,))]
     raise InputError("not a photo, video, landmark file (.pts, .json) or MUCT table (.csv) by its extension "

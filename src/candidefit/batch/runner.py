@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from candidefit.batch import dataset
-from candidefit.batch.plan import plan_units
+from candidefit.batch.plan import keep_whole_videos, plan_units
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, DetectorSpec, WorkerState, run_unit
 from candidefit.errors import InputError
 from candidefit.fit.options import FitOptions, merge_options
@@ -270,7 +270,7 @@ def _flat(d: dict, prefix: str = "") -> dict:
 def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None, workers: int | None = None,
         options: FitOptions | None = None, *, detector: DetectorSpec | None = None, all_faces: bool = False,
         min_score: float | None = None, every: int = 1, image_size: tuple[int, int] | None = None,
-        scheme: str = "ibug68", chunk_size: int = 250, max_pixels: int = 40_000_000,
+        scheme: str = "ibug68", chunk_size: int = 250, video_chunk: int = 3000, max_pixels: int = 40_000_000,
         overlays: bool = False,
         resume: bool = True, retry_failed: bool = False, model=None,
         progress: Callable[[int, int], None] | None = None, report: Callable[[str], None] | None = None,
@@ -304,6 +304,9 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
         Scheme of landmark files.
     chunk_size : int
         MUCT rows per unit (>= 1).
+    video_chunk : int
+        Video frames per unit (>= 1): a killed run resumes at the first range of frames not
+        written. The rows do not depend on it, but a dataset keeps the value it was made with.
     max_pixels : int
         Larger photos are refused.
     overlays : bool
@@ -340,7 +343,8 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     _require_dask()
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
-    for name, value in (("workers", workers), ("every", every), ("chunk_size", chunk_size)):
+    for name, value in (("workers", workers), ("every", every), ("chunk_size", chunk_size),
+                        ("video_chunk", video_chunk)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
@@ -349,7 +353,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     config = BatchConfig(options=merge_options(options, fit_kwargs), detector=(detector or DetectorSpec()).validated(),
                          all_faces=bool(all_faces), min_score=min_score, every=every,
                          image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
-                         scheme=scheme, chunk_size=chunk_size, max_pixels=max_pixels,
+                         scheme=scheme, chunk_size=chunk_size, video_chunk=video_chunk, max_pixels=max_pixels,
                          overlays=bool(overlays),
                          out=str(out))
     out = Path(out)
@@ -364,6 +368,8 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     _check_fingerprint(out, previous, fingerprint, settings)
     dataset.remove_stale(out)
     units = plan_units(inputs, config, warn)
+    if previous is not None:
+        units = keep_whole_videos(units, previous.get("units", []))
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous)
     on_disk = dataset.done_keys(out)
     todo = [u for u in units if u.key not in on_disk]

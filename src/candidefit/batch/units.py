@@ -1,5 +1,5 @@
 """The work units of a batch: chunks of MUCT table rows, chunks of photos, one landmark file,
-one video; and what one unit's fit gives (its rows).
+a range of a video's frames; and what one unit's fit gives (its rows).
 
 Every unit is one partition of the dataset (``input=SLUG/part-CCCCC.parquet``) and knows how to
 fit itself on a worker (:meth:`WorkUnit.rows`) through the library: MUCT rows through the
@@ -21,7 +21,8 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "FailedInput", "SkippedRows",
+__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "VideoRange", "FailedInput",
+           "SkippedRows",
            "FACE_COLUMNS", "error_message"]
 
 #: The columns of a row, before the shape and animation parameters (their short ids ``SU0`` …
@@ -128,7 +129,11 @@ class WorkUnit:
     @property
     def key(self) -> str:
         """The partition file, relative to the dataset folder."""
-        return f"input={self.input}/part-{self.chunk:05d}.parquet"
+        return self.input_key(self.chunk)
+
+    def input_key(self, chunk: int) -> str:
+        """The partition file of unit ``chunk`` of this unit's input."""
+        return f"input={self.input}/part-{chunk:05d}.parquet"
 
     @property
     def n_items(self) -> int:
@@ -294,16 +299,32 @@ class LandmarkFile(WorkUnit):
 
 @dataclass(frozen=True)
 class VideoFile(WorkUnit):
-    """Every ``every``-th frame of a video, each detected and fitted on its own (no tracking:
+    """Every ``every``-th frame (by index: ``index % every == 0``) of a video's frames ``start``
+    to ``stop`` (exclusive; None: to the end), each detected and fitted on its own (no tracking:
     the rows do not depend on how the work is split); a frame without a face is a row with
-    ``face`` -1 and no error."""
+    ``face`` -1 and no error.
+
+    As a unit of its own (kind ``VideoFile``) it is the whole video: the unit of datasets made
+    before videos were split (:class:`VideoRange`), kept when such a dataset is resumed.
+
+    Attributes
+    ----------
+    every : int
+    frames : int
+        The frame count the container declares (1 if unknown).
+    start, stop : int, int or None
+        The frame range.
+    """
 
     every: int = 1
     frames: int = 1
+    start: int = 0
+    stop: int | None = None
 
     @property
     def n_items(self) -> int:
-        return max(1, -(-self.frames // self.every))
+        end = self.stop if self.stop is not None else max(self.frames, self.start + 1)
+        return max(1, -(-end // self.every) - -(-self.start // self.every))
 
     def rows(self, state, config) -> list[dict[str, Any]]:
         from candidefit.photo.imaging import iter_video_frames
@@ -311,11 +332,15 @@ class VideoFile(WorkUnit):
 
         out: list[dict[str, Any]] = []
         try:
-            frames = iter_video_frames(self.source)
+            frames = iter_video_frames(self.source, self.start)
         except Exception as exc:  # noqa: BLE001 - a missing or corrupt video: one error row
-            return [face_row(state.model, self._base(0), error=error_message(exc))]
+            if self.start and self._readable():
+                return []  # the video ends before this range (its container declared more frames)
+            return [face_row(state.model, self._base(0, frame=self.start), error=error_message(exc))]
         try:
             for index, time_s, frame in frames:
+                if self.stop is not None and index >= self.stop:
+                    break
                 if index % self.every:
                     continue
                 t = time.perf_counter()
@@ -330,6 +355,25 @@ class VideoFile(WorkUnit):
         finally:
             frames.close()
         return out
+
+
+    def _readable(self) -> bool:
+        """Whether the video's first frame can be read."""
+        from candidefit.photo.imaging import iter_video_frames
+
+        try:
+            iter_video_frames(self.source).close()
+        except Exception:  # noqa: BLE001 - any reason: not readable
+            return False
+        return True
+
+
+@dataclass(frozen=True)
+class VideoRange(VideoFile):
+    """A range of a video's frames (``start`` to ``stop``): a video is cut into units of
+    ``video_chunk`` frames (:func:`candidefit.batch.plan.plan_units`), so that a killed run
+    resumes at the last range not written instead of at frame 0; their rows, read in partition
+    order, are those of the whole video."""
 
 
 def frames_of(path: Path) -> int:

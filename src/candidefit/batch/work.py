@@ -20,6 +20,8 @@ __all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "columns", 
            "PLUGIN_NAME"]
 
 PLUGIN_NAME = "candidefit-batch"
+#: Settings of :class:`BatchConfig` added after the first release, with their defaults.
+ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000}
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,9 @@ class BatchConfig:
     scheme : str
         Of landmark files.
     chunk_size : int
-        MUCT rows per unit (photos per unit: ``max(1, chunk_size // 32)``).
+        MUCT rows per unit.
+    video_chunk : int
+        Video frames per unit (:class:`~candidefit.batch.units.VideoRange`).
     max_pixels : int
         Larger photos are refused (:func:`candidefit.photo.imaging.read_image`).
     overlays : bool
@@ -91,15 +95,21 @@ class BatchConfig:
     image_size: tuple[int, int] | None = None
     scheme: str = "ibug68"
     chunk_size: int = 250
+    video_chunk: int = 3000
     max_pixels: int = 40_000_000
     overlays: bool = False
     out: str = "."
 
     def fingerprint_fields(self) -> dict[str, Any]:
-        """The settings that shape the rows, as JSON values (not ``out``, ``overlays``)."""
+        """The settings that shape the rows, as JSON values (not ``out``, ``overlays``; the
+        settings added since the first release, :data:`ADDED_SETTINGS`, only when not at their
+        default, so that a dataset made before them keeps its fingerprint and resumes)."""
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("overlays")
+        for name, default in ADDED_SETTINGS.items():
+            if d[name] == default:
+                d.pop(name)
         return json.loads(json.dumps(d, default=list))
 
     def fingerprint(self) -> str:

@@ -43,6 +43,7 @@ __all__ = ["batch"]
 
 #: The flag of each argument of :func:`candidefit.batch.run` an InputError may name.
 _BATCH_FLAGS = {"scheduler": "--scheduler", "workers": "--workers", "every": "--every", "chunk_size": "--chunk-size",
+                "video_chunk": "--video-chunk",
                 "out": "--output", "inputs": "INPUT", "image_size": "--image-size", "detector": "--detector"}
 
 
@@ -78,6 +79,8 @@ def batch(
                                                       help="Width and height of landmark files without a photo."),
     scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of landmark files: ibug68, ibug49, all or a CSV."),
     chunk_size: int = typer.Option(250, "--chunk-size", min=1, help="MUCT table rows per work unit."),
+    video_chunk: int = typer.Option(3000, "--video-chunk", min=1, help="Video frames per work unit (a killed run "
+                                    "resumes at the first range not written)."),
     overlays: bool = typer.Option(False, "--overlays", help="Also write each photo's overlay, JSON and meshes "
                                   "under OUT/_overlays/."),
     resume: bool = typer.Option(True, "--resume/--restart", help="Keep the partitions on disk and fit the rest "
@@ -111,7 +114,8 @@ def batch(
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(detector_name, upsample=upsample, cnn=cnn), all_faces=all_faces,
                       min_score=min_score,
-                      every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size, max_pixels=max_px,
+                      every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
+                      video_chunk=video_chunk, max_pixels=max_px,
                       overlays=overlays, resume=resume, retry_failed=retry_failed, model=m,
                       progress=bar,
                       report=lambda line: stderr_line(_printable(line)),

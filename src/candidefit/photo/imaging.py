@@ -412,14 +412,14 @@ class VideoFrames:
         The frame count the container declares (an estimate; None if it declares none).
     """
 
-    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack):
+    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack, start: int = 0):
         self.path = path
         fps = cap.get(cv2.CAP_PROP_FPS)
         self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
         declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
         self.frame_count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
         self._stack = stack
-        self._gen = _frames(cv2, cap, path, first, stack)
+        self._gen = _frames(cv2, cap, path, first, stack, start)
 
     def __iter__(self) -> VideoFrames:
         return self
@@ -433,8 +433,8 @@ class VideoFrames:
         self._stack.close()  # if iteration never started
 
 
-def iter_video_frames(path: str | Path) -> VideoFrames:
-    """Frames of a video file, in order.
+def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
+    """Frames of a video file, in order (from frame ``start``).
 
     The file is opened and its first frame decoded before this returns, so a missing, corrupt
     or empty video raises here rather than on the first iteration. Anything but a regular
@@ -445,6 +445,10 @@ def iter_video_frames(path: str | Path) -> VideoFrames:
     ----------
     path : str or Path
         Any video OpenCV's FFmpeg backend reads (mp4, avi, mov, mkv, ...).
+    start : int
+        The first frame (0-based): sought with OpenCV (``CAP_PROP_POS_FRAMES``: frame-exact for
+        constant-frame-rate files, the same frames, indices and times as reading from the start);
+        when the backend cannot seek there, the frames before it are skipped one by one.
 
     Returns
     -------
@@ -458,10 +462,13 @@ def iter_video_frames(path: str | Path) -> VideoFrames:
     ------
     InputError
         Missing file, a folder or other non-regular file, a file OpenCV cannot open as a
-        video, or one with no decodable frame.
+        video, or one with no decodable frame (at ``start`` or after it).
     """
     cv2 = _cv2()
     path = Path(path)
+    start = int(start)
+    if start < 0:
+        raise InputError(f"start must be a frame index >= 0, got {start}", param="start")
     check_regular_file(path, None, "video")
     stack = ExitStack()
     try:
@@ -471,20 +478,28 @@ def iter_video_frames(path: str | Path) -> VideoFrames:
             stack.callback(cap.release)
             if not cap.isOpened():
                 raise InputError("not a video file OpenCV can open (unknown format or corrupt data)", path=path)
+            if start and not (cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+                              and cap.get(cv2.CAP_PROP_POS_FRAMES) == start):
+                cap.release()  # no exact seek: from the start, frame by frame
+                cap.open(name)
+                for _ in range(start):
+                    if not cap.grab():
+                        break
             ok, first = cap.read()
         if not ok or first is None or first.size == 0:
-            raise InputError("video has no decodable frame (empty or corrupt)", path=path)
-        return VideoFrames(cv2, cap, path, first, stack)
+            where = f" at frame {start} or after it" if start else ""
+            raise InputError(f"video has no decodable frame{where} (empty or corrupt)", path=path)
+        return VideoFrames(cv2, cap, path, first, stack, start)
     except BaseException:
         stack.close()
         raise
 
 
-def _frames(cv2, cap, path: Path, first: np.ndarray,
-            stack: ExitStack) -> Generator[tuple[int, float, np.ndarray], None, None]:
+def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack,
+            start: int = 0) -> Generator[tuple[int, float, np.ndarray], None, None]:
     fps = cap.get(cv2.CAP_PROP_FPS)
     declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
-    index, frame = 0, first
+    index, frame = start, first
     with stack:  # releases the capture and removes an ASCII link
         while True:
             t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0  # of the frame just read
