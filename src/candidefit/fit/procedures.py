@@ -23,13 +23,14 @@ from typing import Any
 import numpy as np
 
 from candidefit import geometry as cams
-from candidefit.errors import InputError
 from candidefit.fit import checks
 from candidefit.fit.contour import _Corr, _update_contour
+from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup, block_columns
-from candidefit.fit.solver import _Solver, damped_gauss_newton
+from candidefit.fit.solver import _Solver
+from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
 __all__ = [
     "FitState",
@@ -289,18 +290,18 @@ def linear(pb: Problem) -> FitState:
     return FitState(camera, p, X, corr, history, len(history), True, 0.0)
 
 
-#: Damped Gauss–Newton iterations of :func:`best_weak_perspective` at most, and the relative
-#: decrease of the landmark error below which it stops (measured on 20 bench faces: within 1e-8
-#: (relative) of the minimum scipy least_squares finds, in 4 steps on average).
-WEAK_REFINE_ITERATIONS = 50
-WEAK_REFINE_TOL = 1e-6
+#: The stopping rule of :func:`best_weak_perspective`: up to 50 linearisations, each with up to 8
+#: tenfold dampings, until the landmark error decreases by less than 1e-6 (relative; measured on
+#: 20 bench faces: within 1e-8 (relative) of the minimum scipy least_squares finds, in 4 steps
+#: on average).
+WEAK_REFINE = StoppingRule(max_steps=50, max_tries=8, rtol=1e-6, mu0=1e-3, mu_min=1e-9)
 
 
 def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     """The weak-perspective camera minimising ``Σ‖P_wp(X_i) − f_i‖²`` (the landmark term of
     Eq. 10 for fixed model points): ``start`` or the closed-form estimate (H&Z Algorithm 7.2),
-    refined by damped Gauss–Newton steps (:func:`candidefit.fit.solver.damped_gauss_newton`) until the
-    error decreases by less than ``WEAK_REFINE_TOL`` (relative).
+    refined by damped Gauss–Newton steps (:func:`candidefit.geometry.gauss_newton.refine_camera`,
+    rule :data:`WEAK_REFINE`, the fit's compiled Cholesky as the linear solve).
 
     Parameters
     ----------
@@ -316,30 +317,12 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     WeakPerspectiveCamera
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
-    mu = 1e-3
-    cols = block_columns([np.arange(0)], cam.n_params)
-    d = cam.project(X) - f
-    for _ in range(WEAK_REFINE_ITERATIONS):
-        r = d.ravel()
-        J = cam.jacobian_params(X).reshape(r.size, -1)
-        cost = float(r @ r)
+    flat, ptr = block_columns([np.arange(0)], cam.n_params)
 
-        def trial(delta, cam=cam, cost=cost):
-            try:
-                new = cam.stepped(delta)
-            except InputError:
-                return None
-            d_new = new.project(X) - f
-            c = float(np.einsum("ij,ij->", d_new, d_new))
-            return (new, c, d_new) if c < cost else None
+    def solve(H: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray:
+        return block_gauss_seidel(H, g, flat, ptr, mu, 1)
 
-        state, mu = damped_gauss_newton(J.T @ J, J.T @ r, cols, mu, trial)
-        if state is None:
-            break
-        cam, c_new, d = state
-        if cost - c_new <= WEAK_REFINE_TOL * cost:
-            break
-    return cam
+    return refine_camera(cam, X, f, WEAK_REFINE, solve=solve)
 
 
 #: The procedure of each ``Method.procedure``.

@@ -1,4 +1,5 @@
-"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block.
+"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block (its step:
+:func:`candidefit.geometry.gauss_newton.damped_step`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from candidefit.fit.contour import _Corr
 from candidefit.fit.kernels import block_gauss_seidel, interpolate_rows, normal_equations, stepped_state
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import block_columns
+from candidefit.geometry.gauss_newton import damped_step
 
 if TYPE_CHECKING:
     from candidefit.fit.setup import FitSetup
@@ -24,53 +26,6 @@ _MU0 = 1e-2
 _MU_MIN = 1e-9
 #: Damped solves tried per linearisation before giving up.
 _MAX_TRIES = 8
-
-
-# ------------------------------------------------------------------------------------------
-# One damped Gauss–Newton (Levenberg–Marquardt) step
-# ------------------------------------------------------------------------------------------
-
-def damped_gauss_newton(H: np.ndarray, g: np.ndarray, cols: tuple[np.ndarray, np.ndarray], mu: float, trial,
-                        sweeps: int = 1, max_tries: int = _MAX_TRIES):
-    """One Levenberg–Marquardt step of a linearised least-squares problem, block by block.
-
-    The step ``δ`` solves the damped normal equations ``(H_b + μ·diag H_b + ε) δ_b = −g_b`` of
-    each block of columns ``b`` in turn (block Gauss–Seidel: ``g`` is updated after every block,
-    ``sweeps`` passes; the compiled :func:`candidefit.fit.kernels.block_gauss_seidel`);
-    ``trial(δ)`` evaluates the true cost and returns the new state, or None when the step does
-    not lower it: then ``μ`` grows tenfold and the step is solved again (up to ``max_tries``
-    times); after an accepted step ``μ`` shrinks tenfold.
-
-    Parameters
-    ----------
-    H : ndarray (n, n)
-        ``JᵀJ``.
-    g : ndarray (n,)
-        ``Jᵀr``.
-    cols : (ndarray of int, ndarray of int)
-        The blocks (columns of ``H``), solved in this order, flattened:
-        :func:`candidefit.fit.setup.block_columns`.
-    mu : float
-        The damping ``μ`` to start with.
-    trial : callable
-        ``trial(δ) -> state or None``.
-    sweeps : int
-    max_tries : int
-
-    Returns
-    -------
-    state : object or None
-        ``trial``'s state of the accepted step, None if none lowered the cost.
-    mu : float
-        The damping after the step.
-    """
-    flat, ptr = cols
-    for _try in range(max_tries):
-        state = trial(block_gauss_seidel(H, g, flat, ptr, mu, sweeps))
-        if state is not None:
-            return state, max(mu * 0.1, _MU_MIN)
-        mu *= 10.0
-    return None, mu
 
 
 # ------------------------------------------------------------------------------------------
@@ -184,7 +139,8 @@ class _Solver:
     # iterations ------------------------------------------------------------------------------
     def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool, cost: float | None = None) -> bool:
         """One outer iteration: linearise, one damped Gauss–Newton step over the blocks (columns
-        of the free vector, :func:`damped_gauss_newton`), accepted if it lowers Eq. 10. ``cost``:
+        of the free vector, :func:`candidefit.geometry.gauss_newton.damped_step` with the
+        compiled block Gauss–Seidel solve), accepted if it lowers Eq. 10. ``cost``:
         Eq. 10 at the current state, if the caller knows it. Returns False if no decrease could
         be found."""
         H, g, cost = self._normal_equations(with_camera, cost)
@@ -209,7 +165,13 @@ class _Solver:
                 return None
             return c_new, cam_new, X_new, dp, e1n, e2n, g_new
 
-        state, self.mu = damped_gauss_newton(H, g, cols, self.mu, trial, self.sweeps)
+        flat, ptr = cols
+        sweeps = self.sweeps
+
+        def solve(mu: float) -> np.ndarray:
+            return block_gauss_seidel(H, g, flat, ptr, mu, sweeps)
+
+        state, self.mu, _ = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
         if state is None:
             return False
         self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value = state

@@ -52,6 +52,7 @@ import scipy.linalg
 import scipy.optimize
 
 from candidefit.errors import InputError
+from candidefit.geometry.gauss_newton import CAMERA_STEP, StoppingRule, refine_camera
 from candidefit.geometry.kernels import linearize_points, project_points
 from candidefit.geometry.rotations import (
     axis_angle_from_matrix,
@@ -237,7 +238,7 @@ class Camera(Protocol):
 class _GaussNewtonCamera(Camera, Protocol):
     """A camera with :class:`_GaussNewtonStep` mixed in (the self type of its methods)."""
 
-    _CAMERA_STEPS: ClassVar[int]
+    _CAMERA_STEP: ClassVar[StoppingRule]
 
 
 _CameraT = TypeVar("_CameraT", bound=_GaussNewtonCamera)
@@ -283,13 +284,14 @@ class _GaussNewtonStep:
     """:meth:`reestimated` by damped Gauss-Newton steps (the cameras with a closed-form
     parametrisation: weak perspective and pinhole)."""
 
-    #: Damped Gauss-Newton steps of one camera step.
-    _CAMERA_STEPS: ClassVar[int] = 5
+    #: The stopping rule of one camera step (:data:`candidefit.geometry.gauss_newton.CAMERA_STEP`).
+    _CAMERA_STEP: ClassVar[StoppingRule] = CAMERA_STEP
 
     def reestimated(self: _CameraT, X: Any, x: Any) -> _CameraT:
         """The camera step of the paper's alternation: minimises the landmark term of Eq. 10
         over the camera parameters for fixed model points, by up to 5 damped Gauss-Newton
-        (Levenberg-Marquardt) steps from this camera within :meth:`bounds`.
+        (Levenberg-Marquardt) solves from this camera within :meth:`bounds`
+        (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CAMERA_STEP``).
 
         Each step solves ``(H + μ diag H) δ = -g`` (``H = JᵀJ``, ``g = Jᵀr``) and is taken only
         if it lowers ``|r|²``; ``μ`` starts at 1e-3 and is divided (multiplied) by 10 after an
@@ -307,24 +309,7 @@ class _GaussNewtonStep:
         Camera
             Of the same class; this camera when no step lowered the error.
         """
-        x = np.asarray(x, dtype=float)
-        cam = self
-        mu = 1e-3
-        for _ in range(self._CAMERA_STEPS):
-            r = (cam.project(X) - x).ravel()
-            J = cam.jacobian_params(X).reshape(r.size, -1)
-            H, g = J.T @ J, J.T @ r
-            step = -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
-            try:
-                new = cam.stepped(step)
-            except InputError:
-                break
-            d = new.project(X) - x
-            if float(np.einsum("ij,ij->", d, d)) < float(r @ r):
-                cam, mu = new, mu * 0.1
-            else:
-                mu *= 10.0
-        return cam
+        return refine_camera(self, X, x, self._CAMERA_STEP)
 
 
 class _Rotated:

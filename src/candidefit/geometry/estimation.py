@@ -21,6 +21,7 @@ from candidefit.geometry.cameras import (
     _positive,
     decompose_projective,
 )
+from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
 from candidefit.geometry.kernels import dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
@@ -183,8 +184,9 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     weights : array_like, shape (N,), optional
         Non-negative weights of the squared residuals.
     refine : bool
-        If true, polish the closed-form result by nonlinear least squares of the reprojection
-        error (analytic Jacobian).
+        If true, polish the closed-form result by nonlinear least squares of the (weighted)
+        reprojection error: damped Gauss–Newton to convergence
+        (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
 
     Returns
     -------
@@ -202,7 +204,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     R, s, t = _weak_perspective_closed_form(X, x, w)
     cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
     if refine:
-        cam, _ = _refine(cam, X, x, w)
+        cam = refine_camera(cam, X, x, CONVERGED, weights=w)
     return cam
 
 

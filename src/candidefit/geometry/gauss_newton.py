@@ -1,0 +1,208 @@
+"""One damped Gauss–Newton (Levenberg–Marquardt) loop, its stopping rules as parameters.
+
+:func:`damped_step` is one Levenberg–Marquardt step of a linearised least-squares problem
+(the damping ``μ`` grown tenfold until a trial step lowers the cost); :func:`refine_camera`
+repeats it to refine a camera alone for fixed model points (the landmark term of Eq. 10). Its
+callers differ only in the :class:`StoppingRule` and the linear solve:
+
+- the alternation's camera step of the weak-perspective and pinhole cameras
+  (:meth:`WeakPerspectiveCamera.reestimated <candidefit.geometry.cameras.WeakPerspectiveCamera.reestimated>`,
+  :data:`CAMERA_STEP`: 5 damped solves in all, LU);
+- the A/A6 camera (:func:`candidefit.fit.procedures.best_weak_perspective`, to a 1e-6 relative
+  decrease, the compiled Cholesky of the fit's block solver);
+- ``estimate_weak_perspective(refine=True)`` (:data:`CONVERGED`, to the rounding level, weighted);
+
+and the fit's own solver (:class:`candidefit.fit.solver._Solver`) takes :func:`damped_step`
+for its block Gauss–Seidel steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import numpy as np
+
+from candidefit.errors import InputError
+
+__all__ = ["StoppingRule", "CAMERA_STEP", "CONVERGED", "damped_step", "lu_solve", "refine_camera"]
+
+_T = TypeVar("_T")
+_C = TypeVar("_C")
+
+
+@dataclass(frozen=True)
+class StoppingRule:
+    """When :func:`refine_camera` stops, and how it damps.
+
+    Parameters
+    ----------
+    max_steps : int
+        Linearisations at most (each followed by one :func:`damped_step`).
+    max_tries : int
+        Damped solves per linearisation before giving up (the step then ends the loop).
+    max_solves : int or None
+        Damped solves in all (accepted and rejected), None: no limit.
+    rtol : float
+        The loop ends after an accepted step that lowered the cost by at most ``rtol`` times the
+        cost (0: never; an accepted step always lowers it).
+    invalid_stops : bool
+        A step leaving the valid parameters (``camera.stepped`` raising InputError) ends the
+        loop; otherwise it counts as a rejected step.
+    mu0 : float
+        The damping ``μ`` to start with (relative to the diagonal of ``JᵀJ``).
+    mu_min : float
+        Smallest ``μ`` after an accepted step (``μ`` is divided by 10 after each).
+    """
+
+    max_steps: int
+    max_tries: int
+    max_solves: int | None = None
+    rtol: float = 0.0
+    invalid_stops: bool = False
+    mu0: float = 1e-3
+    mu_min: float = 1e-9
+
+
+#: The camera step of the alternation (weak perspective, pinhole): up to 5 damped solves from
+#: the current camera, a step leaving the valid parameters ends it.
+CAMERA_STEP = StoppingRule(max_steps=5, max_tries=5, max_solves=5, rtol=0.0, invalid_stops=True, mu_min=0.0)
+
+#: To convergence: until a step lowers the cost by at most 1e-15 (relative), or 10 tenfold
+#: dampings of a step find no decrease (rounding level).
+CONVERGED = StoppingRule(max_steps=200, max_tries=10, rtol=1e-15)
+
+
+def lu_solve(H: np.ndarray, g: np.ndarray, mu: float, floor: float = 1e-12) -> np.ndarray:
+    """The damped Gauss–Newton step ``δ = −(H + μ·diag H + ε I)⁻¹ g`` (LU, ``ε = floor``).
+
+    Parameters
+    ----------
+    H : ndarray (n, n)
+        ``JᵀJ``.
+    g : ndarray (n,)
+        ``Jᵀr``.
+    mu : float
+    floor : float
+
+    Returns
+    -------
+    ndarray (n,)
+    """
+    return -np.linalg.solve(H + np.diag(mu * np.diag(H) + floor), g)
+
+
+def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarray], _T | None], mu: float,
+                max_tries: int = 8, mu_min: float = 1e-9) -> tuple[_T | None, float, int]:
+    """One Levenberg–Marquardt step: ``δ = solve(μ)``, taken if ``trial(δ)`` lowers the cost;
+    otherwise ``μ`` grows tenfold and the step is solved again (up to ``max_tries`` times);
+    after an accepted step ``μ`` shrinks tenfold (not below ``mu_min``).
+
+    Parameters
+    ----------
+    solve : callable
+        ``solve(μ) -> δ``, the damped normal equations of the current linearisation (e.g.
+        :func:`lu_solve`, or the fit's compiled block Gauss–Seidel).
+    trial : callable
+        ``trial(δ) -> state or None``: the state after the step, None when it does not lower
+        the cost.
+    mu : float
+        The damping to start with.
+    max_tries : int
+    mu_min : float
+
+    Returns
+    -------
+    state : object or None
+        ``trial``'s state of the accepted step, None if none lowered the cost.
+    mu : float
+        The damping after the step.
+    tries : int
+        Damped solves made.
+    """
+    for k in range(max_tries):
+        state = trial(solve(mu))
+        if state is not None:
+            return state, max(mu * 0.1, mu_min), k + 1
+        mu *= 10.0
+    return None, mu, max_tries
+
+
+class _InvalidStep(Exception):
+    """A step left the camera's valid parameters and the rule ends the loop there."""
+
+
+def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: Any = None,
+                  solve: Callable[[np.ndarray, np.ndarray, float], np.ndarray] = lu_solve) -> _C:
+    """The camera minimising ``Σ w_i ‖P(X_i) − x_i‖²`` over its parameters for fixed points (the
+    landmark term of Eq. 10), by damped Gauss–Newton steps (:func:`damped_step`) from ``camera``.
+
+    Each linearisation forms ``H = JᵀJ``, ``g = Jᵀr`` (``r`` the weighted residuals, ``J`` the
+    camera's ``jacobian_params``); a step is taken only if it strictly lowers ``|r|²``.
+
+    Parameters
+    ----------
+    camera : Camera
+        The start (any camera with ``project``, ``jacobian_params`` and ``stepped``).
+    X : ndarray (N, 3)
+        Model points.
+    x : ndarray (N, 2)
+        Their image points, pixels.
+    rule : StoppingRule
+        E.g. :data:`CAMERA_STEP`, :data:`CONVERGED`.
+    weights : ndarray (N,), optional
+        Non-negative weights of the squared residuals (default all 1).
+    solve : callable
+        ``solve(H, g, μ) -> δ`` (default :func:`lu_solve`).
+
+    Returns
+    -------
+    Camera
+        Of the same class; ``camera`` itself when no step lowered the error.
+    """
+    x = np.asarray(x, dtype=float)
+    sw = None if weights is None else np.sqrt(np.asarray(weights, dtype=float))[:, None]
+    cam: Any = camera
+    mu = rule.mu0
+    solves = 0
+
+    def residuals(c) -> np.ndarray:
+        d = c.project(X) - x
+        return d if sw is None else d * sw
+
+    d = residuals(cam)
+    for _ in range(rule.max_steps):
+        budget = rule.max_tries if rule.max_solves is None else min(rule.max_tries, rule.max_solves - solves)
+        if budget <= 0:
+            break
+        r = d.ravel()
+        J = cam.jacobian_params(X)
+        if sw is not None:
+            J = J * sw[..., None]
+        J = J.reshape(r.size, -1)
+        cost = float(r @ r)
+        H, g = J.T @ J, J.T @ r
+
+        def trial(delta: np.ndarray, cam=cam, cost=cost):
+            try:
+                new = cam.stepped(delta)
+            except InputError:
+                if rule.invalid_stops:
+                    raise _InvalidStep from None
+                return None
+            d_new = residuals(new)
+            c = float(np.einsum("ij,ij->", d_new, d_new))
+            return (new, c, d_new) if c < cost else None
+
+        try:
+            state, mu, tries = damped_step(lambda m, H=H, g=g: solve(H, g, m), trial, mu, budget, rule.mu_min)
+        except _InvalidStep:
+            break
+        solves += tries
+        if state is None:
+            break
+        cam, c_new, d = state
+        if cost - c_new <= rule.rtol * cost:
+            break
+    return cam
