@@ -857,3 +857,130 @@ def test_pinhole_estimate_best_start_and_robust_loss():
     err_huber = np.abs(huber.params - cam.params).max()
     assert err_huber < 0.2 * err_linear
 
+
+
+# ----------------------------------------------------------------------------- one damped Gauss-Newton
+
+
+def _noisy(cam, n=40, seed=11, noise=2.0):
+    rng = np.random.default_rng(seed)
+    X = head_points(n, rng)
+    return X, cam.project(X) + rng.normal(scale=noise, size=(n, 2)), rng
+
+
+@pytest.mark.parametrize("cam", cameras()[:4], ids=CAMERA_IDS[:4])
+@pytest.mark.parametrize("weighted", [False, True], ids=["unweighted", "weighted"])
+def test_refine_camera_converged_matches_scipy_least_squares(cam, weighted):
+    """To convergence, the one damped Gauss-Newton loop finds scipy's optimum (noisy points,
+    a start off by ~5% in every parameter)."""
+    import scipy.optimize
+
+    from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
+
+    X, x, rng = _noisy(cam)
+    w = rng.uniform(0.2, 1.0, size=len(X)) if weighted else np.ones(len(X))
+    start = cam.stepped(rng.normal(scale=0.05, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
+    sw = np.sqrt(w)[:, None]
+    lo, hi = cam.bounds()
+    res = scipy.optimize.least_squares(lambda p: ((cam.with_params(p).project(X) - x) * sw).ravel(),
+                                       start.params, bounds=(np.where(lo == 0, 1e-6, lo), hi), method="trf",
+                                       x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2000)
+    ours = refine_camera(start, X, x, CONVERGED, weights=w if weighted else None)
+    assert type(ours) is type(cam)
+    cost = float(np.sum(w[:, None] * (ours.project(X) - x) ** 2))
+    assert cost == pytest.approx(2 * res.cost, rel=1e-11)
+    np.testing.assert_allclose(ours.params, res.x, rtol=1e-7, atol=1e-9)
+    # estimate_weak_perspective(refine=True) is this loop from the closed form
+    if cam.kind == "weak":
+        est = estimate_weak_perspective(X, x, weights=w, refine=True)
+        np.testing.assert_allclose(est.params, res.x, rtol=1e-7, atol=1e-9)
+
+
+class _CountingSolve:
+    """lu_solve, counting its calls and the distinct linearisations (``H``) it saw."""
+
+    def __init__(self):
+        self.calls, self.linearisations, self._last = 0, 0, None
+
+    def __call__(self, H, g, mu):
+        from candidefit.geometry.gauss_newton import lu_solve
+
+        self.calls += 1
+        if self._last is None or not np.array_equal(H, self._last):
+            self.linearisations, self._last = self.linearisations + 1, H.copy()
+        return lu_solve(H, g, mu)
+
+
+@pytest.mark.parametrize("cam", cameras()[:2], ids=CAMERA_IDS[:2])
+def test_camera_step_rule_is_five_solves(cam):
+    """The alternation's camera step: exactly 5 damped solves (accepted or not), and
+    ``reestimated`` is that loop."""
+    from candidefit.geometry.gauss_newton import CAMERA_STEP, refine_camera
+
+    X, x, rng = _noisy(cam, noise=3.0)
+    start = cam.stepped(rng.normal(scale=0.1, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
+    count = _CountingSolve()
+    ours = refine_camera(start, X, x, CAMERA_STEP, solve=count)
+    assert count.calls == 5
+    np.testing.assert_array_equal(ours.params, start.reestimated(X, x).params)
+    assert reprojection_rmse(ours, X, x) < reprojection_rmse(start, X, x)
+
+
+class _Invalid(WeakPerspectiveCamera):
+    """A weak-perspective camera every step of which leaves the valid parameters."""
+
+    def stepped(self, delta):
+        raise InputError("scale must be positive")
+
+
+def test_invalid_step_ends_or_is_rejected_by_the_rule():
+    from candidefit.geometry.gauss_newton import CAMERA_STEP, StoppingRule, refine_camera
+
+    cam = _Invalid(pose_rvec(10, 0, 0), 100.0, [0.0, 0.0])
+    X, x, _ = _noisy(cam)
+    count = _CountingSolve()
+    assert refine_camera(cam, X, x, CAMERA_STEP, solve=count) is cam and count.calls == 1  # ends at once
+    count = _CountingSolve()
+    rule = StoppingRule(max_steps=3, max_tries=8, invalid_stops=False)
+    assert refine_camera(cam, X, x, rule, solve=count) is cam
+    assert (count.calls, count.linearisations) == (8, 1)  # 8 rejected tries, then no decrease: stop
+
+
+def test_relative_decrease_rule_of_best_weak_perspective():
+    """A/A6's camera (rtol 1e-6, the compiled Cholesky): within 1e-6 of the converged optimum's
+    cost, in fewer linearisations; with rtol 0 and enough steps, the optimum itself."""
+    from candidefit.fit.procedures import WEAK_REFINE, best_weak_perspective
+    from candidefit.geometry.gauss_newton import CONVERGED, StoppingRule, refine_camera
+
+    cam = cameras()[0]
+    X, x, rng = _noisy(cam, noise=4.0)
+    start = cam.stepped(rng.normal(scale=0.1, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
+    best = refine_camera(start, X, x, CONVERGED)
+    c_best = reprojection_rmse(best, X, x)
+    fast = best_weak_perspective(X, x, start)
+    assert c_best <= reprojection_rmse(fast, X, x) <= c_best * (1 + 1e-6)
+    n_fast, n_conv = _CountingSolve(), _CountingSolve()
+    refine_camera(start, X, x, WEAK_REFINE, solve=n_fast)
+    refine_camera(start, X, x, CONVERGED, solve=n_conv)
+    assert n_fast.linearisations < n_conv.linearisations
+    one = _CountingSolve()
+    refine_camera(start, X, x, StoppingRule(max_steps=1, max_tries=8), solve=one)
+    assert one.linearisations == 1
+
+
+def test_damped_step_damping():
+    """μ grows tenfold per rejected try, shrinks tenfold (floored) after the accepted one."""
+    from candidefit.geometry.gauss_newton import damped_step
+
+    seen = []
+
+    def solve(mu):
+        seen.append(mu)
+        return np.array([mu])
+
+    state, mu, tries = damped_step(solve, lambda d: "ok" if len(seen) == 3 else None, 1e-3, 8, 1e-9)
+    assert (state, tries) == ("ok", 3)
+    assert seen == pytest.approx([1e-3, 1e-2, 1e-1]) and mu == pytest.approx(1e-2)
+    seen.clear()
+    assert damped_step(solve, lambda d: None, 1.0, 4) == (None, 1e4, 4)
+    assert damped_step(solve, lambda d: "ok", 1e-9, 8, 1e-9)[1] == 1e-9
