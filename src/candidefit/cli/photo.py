@@ -63,6 +63,11 @@ UpsampleOpt = typer.Option(
     None, "--upsample",
     help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).",
 )
+DetectScaleOpt = typer.Option(
+    "auto", "--detect-scale",
+    help="Scale of dlib's face scan: auto (large images scanned downscaled, track's re-detection scaled to the "
+         "previous face) or a number in (0, 1], e.g. 1 (full scale) or 0.5; landmarks stay full resolution.",
+)
 CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")
 DetectorOpt = typer.Option(
     "dlib", "--detector",
@@ -277,6 +282,7 @@ def fit(
     contour: str = ContourOpt,
     upsample: int | None = UpsampleOpt,
     cnn: bool = CnnOpt,
+    detect_scale: str = DetectScaleOpt,
     detector_name: str = DetectorOpt,
     min_score: float | None = MinScoreOpt,
     max_pixels: int | None = MaxPixelsOpt,
@@ -335,7 +341,7 @@ def fit(
             if note is not None and out_dir is not None:
                 _warning(f"{source}: {note}")
             if landmarks is None and detector is None:
-                detector = make_detector(detector_name, upsample=upsample, cnn=cnn)
+                detector = make_detector(detector_name, upsample=upsample, cnn=cnn, detect_scale=detect_scale)
             res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
                             model=m, options=options, image_size=image_size, min_score=min_score,
                             max_pixels=max_px)
@@ -425,6 +431,7 @@ def track(
     contour: str = ContourOpt,
     upsample: int | None = UpsampleOpt,
     cnn: bool = CnnOpt,
+    detect_scale: str = DetectScaleOpt,
     detector_name: str = DetectorOpt,
     min_score: float | None = MinScoreOpt,
     model: Path | None = ModelOpt,
@@ -461,7 +468,8 @@ def track(
     m = load_model(model)
     check_output_dir(output)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
-    detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn)  # bad settings: exit 2
+    detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn,
+                             detect_scale=detect_scale)  # bad settings: exit 2
     summaries, n_ok, n_failed = [], 0, 0
     names = output_names([Path(v).stem for v in videos])
     for k, (video, (name, note)) in enumerate(zip(videos, names, strict=True)):  # one iteration per video
@@ -472,7 +480,8 @@ def track(
                 entry["notes"] = [note]
             counts: Counter = Counter()
             if k:  # a fresh tracker for every video
-                detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn)
+                detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn,
+                                         detect_scale=detect_scale)
             on_frame = _warning_counter(counts)
             if source is not None and not json_out:  # live: one line per frame instead of the bar
                 count = on_frame

@@ -16,6 +16,18 @@ single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found
 0 and 2 but not at 1. Only if nothing is found and the image is small (longer side <=
 :data:`AUTO_SMALL_IMAGE_SIDE`) is a third scan at upsampling 2 run (faces down to ~20 px).
 
+Detection scale (``detect_scale="auto"``, the default): dlib's HOG detector scans an image
+pyramid whose levels shrink by :data:`PYRAMID_STEP` (5/6); most of a scan's time is spent on the
+largest levels, where only the smallest faces are found. A large image is therefore scanned
+``m`` pyramid levels down (the image reduced by dlib's own ``pyramid_down(6)`` ``m`` times, the
+boxes mapped back to full resolution, the shape predictor run on the full image): the scan then
+sees the full scan's own pyramid levels without its ``m`` smallest face sizes, so it finds the
+same boxes (within 1-3 px on the shared photos) with the same scores. ``m`` keeps every face of
+at least :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side findable, or, given the size
+of the face looked for (:meth:`DlibDetector.detect_sized`, the tracker's re-detection), scans
+that face at :data:`SIZED_FACE_PX` px or more; :func:`pyramid_levels` is the rule. A downscaled
+scan that finds nothing is followed by the full-scale scan.
+
 Which detections are fitted is decided by :func:`select_faces`: the detector's score against
 :data:`MIN_SCORE_DEFAULT`, then size among the detections of comparable score
 (:data:`SCORE_MARGIN`); the measurements behind both are in docs/tracking.md.
@@ -50,6 +62,11 @@ __all__ = [
     "landmarks_box",
     "INSTALL_HINT",
     "AUTO_SMALL_IMAGE_SIDE",
+    "SizedDetector",
+    "PYRAMID_STEP",
+    "AUTO_MIN_FACE_FRACTION",
+    "SIZED_FACE_PX",
+    "pyramid_levels",
 ]
 
 INSTALL_HINT = "pip install 'candidefit[detect]'"
@@ -57,6 +74,30 @@ INSTALL_HINT = "pip install 'candidefit[detect]'"
 #: In "auto" upsampling, images whose longer side is at most this many pixels get an
 #: extra scan at a higher upsampling when the normal scans find no face.
 AUTO_SMALL_IMAGE_SIDE = 1280
+
+#: The scale step of dlib's detection pyramid (``pyramid_down<6>``: each level is 5/6 of the
+#: previous one); a downscaled scan skips whole levels, so its scale is a power of this.
+PYRAMID_STEP = 5.0 / 6.0
+
+#: Smallest face box (px) the HOG detector finds at the default upsampling (its 80 px window on
+#: the image doubled once, level 1).
+HOG_MIN_FACE_PX = 40.0
+
+#: ``detect_scale="auto"`` scans a photo so that every face of at least this fraction of its
+#: longer side is still found: ``m`` levels down while ``HOG_MIN_FACE_PX / PYRAMID_STEP**m`` is
+#: at most ``AUTO_MIN_FACE_FRACTION`` × the longer side. Measured on ../shared/images: the
+#: smallest face there (einstein.jpg's second face, 52 px in a 1024 px photo, 1/20 of it) is
+#: found up to 2 levels down and its tilted 86 px face up to 1 level down; 1/24 leaves one
+#: pyramid step of margin and keeps einstein.jpg and obama.jpg at full scale (1280 px: 1 level,
+#: 2204 px: 4).
+AUTO_MIN_FACE_FRACTION = 1.0 / 24.0
+
+#: :meth:`DlibDetector.detect_sized` scans the image so that a face of the given size is at
+#: least this many pixels wide in the scan. Measured on the shared photos: the box and score of
+#: a face stay those of the full scan while the face is at least ~72 px wide in the scan (and it
+#: is found down to ~40 px), so a face may shrink by ~30% from the size given and still be
+#: found where the full scan finds it.
+SIZED_FACE_PX = 100.0
 
 #: Boxes from different scans overlapping more than this (intersection over union) are
 #: taken to be the same face; the higher-scoring one is kept.
@@ -325,6 +366,47 @@ def _to_rgb(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(cv2.cvtColor(img, code))
 
 
+@runtime_checkable
+class SizedDetector(Protocol):
+    """A detector that scans faster for a face whose size is known (the tracker's re-detection:
+    the previous frame's face box)."""
+
+    def detect_sized(self, image: np.ndarray, face_size: float) -> list[Detection]:
+        """:meth:`LandmarkDetector.detect` for a face about ``face_size`` px wide (larger faces
+        are found too)."""
+        ...
+
+
+def pyramid_levels(image_side: int, face_size: float | None = None,
+                   min_face_fraction: float = AUTO_MIN_FACE_FRACTION, sized_face_px: float = SIZED_FACE_PX,
+                   min_face_px: float = HOG_MIN_FACE_PX) -> int:
+    """The levels ``m`` of dlib's pyramid a scan skips: the scan's scale is ``PYRAMID_STEP**m``.
+
+    Without ``face_size``: the largest ``m`` with ``min_face_px / PYRAMID_STEP**m <=
+    min_face_fraction · image_side`` (every face of at least that fraction of the image's longer
+    side stays findable). With ``face_size``: the largest ``m`` with ``face_size ·
+    PYRAMID_STEP**m >= sized_face_px``. Never negative.
+
+    Parameters
+    ----------
+    image_side : int
+        The image's longer side, pixels.
+    face_size : float, optional
+        Width of the face looked for, pixels.
+    min_face_fraction, sized_face_px, min_face_px : float
+        :data:`AUTO_MIN_FACE_FRACTION`, :data:`SIZED_FACE_PX`, :data:`HOG_MIN_FACE_PX`.
+
+    Returns
+    -------
+    int
+    """
+    ratio = float(face_size) / sized_face_px if face_size is not None else \
+        min_face_fraction * float(image_side) / min_face_px
+    if not (math.isfinite(ratio) and ratio > 1.0):
+        return 0
+    return int(math.floor(math.log(ratio) / -math.log(PYRAMID_STEP) + 1e-9))
+
+
 class DlibDetector:
     """Faces by dlib's HOG (or CNN) detector, 68 iBUG landmarks by dlib's shape predictor.
 
@@ -343,13 +425,21 @@ class DlibDetector:
     adjust_threshold : float
         Added to the HOG detector's threshold (negative finds more faces and more false ones).
         With ``cnn=True`` only detections scoring above it are kept.
+    detect_scale : {"auto"} or float
+        Scale of the image the face scan sees (the landmarks are always placed at full
+        resolution). A number in (0, 1] is rounded to the nearest power of
+        :data:`PYRAMID_STEP` (5/6; 0.5 scans at 0.482). ``"auto"`` (default): from the image
+        size (:func:`pyramid_levels`) for the HOG detector at the default upsampling, full scale
+        with ``cnn`` or an explicit ``upsample``. If a downscaled scan finds no face, the full-scale
+        scan is run.
 
     Notes
     -----
     Loading the models takes about a second; build one detector and reuse it.
     """
 
-    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0):
+    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0,
+                 detect_scale: str | float = "auto"):
         if upsample is not None:
             # whatever a caller passed is checked below, so the items are Any until then; not a
             # scalar means a sequence (np.isscalar narrows only its True branch)
@@ -361,6 +451,16 @@ class DlibDetector:
             upsample = tuple(int(u) for u in levels)
         if not np.isfinite(adjust_threshold):
             raise InputError(f"adjust_threshold must be finite, got {adjust_threshold!r}")
+        if detect_scale != "auto":
+            try:
+                scale = float(detect_scale)
+            except (TypeError, ValueError):
+                scale = math.nan
+            if isinstance(detect_scale, bool) or not 0.0 < scale <= 1.0:
+                raise InputError(f"detect_scale must be 'auto' or a number in (0, 1], got {detect_scale!r}",
+                                 param="detect_scale")
+            detect_scale = scale
+        self.detect_scale: str | float = detect_scale
         self.upsample = upsample
         self.cnn = bool(cnn)
         self.adjust_threshold = float(adjust_threshold)
@@ -369,7 +469,8 @@ class DlibDetector:
         self._cnn_path = _model_file(_CNN_FILE) if self.cnn else None
 
     def __repr__(self) -> str:
-        return f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, adjust_threshold={self.adjust_threshold})"
+        return (f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, adjust_threshold={self.adjust_threshold}, "
+                f"detect_scale={self.detect_scale!r})")
 
     @cached_property
     def _predictor(self):
@@ -404,6 +505,32 @@ class DlibDetector:
         fallback = ((1,) if self.cnn else (2,)) if small else ()
         return base, fallback
 
+    def _skipped_levels(self, shape: tuple[int, ...], face_size: float | None) -> int:
+        """Pyramid levels the scan of an image of ``shape`` skips (the ``detect_scale`` rule)."""
+        if self.detect_scale != "auto":
+            return max(0, round(math.log(float(self.detect_scale)) / math.log(PYRAMID_STEP)))
+        if self.cnn or self.upsample is not None:
+            return 0
+        return pyramid_levels(max(shape[:2]), face_size)
+
+    def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Scans at upsampling ``levels`` of ``rgb`` taken ``skipped`` pyramid levels down, the
+        boxes mapped back to ``rgb``'s pixels."""
+        if skipped == 0:
+            return [self._scan(rgb, lv) for lv in levels]
+        pyramid = self._dlib.pyramid_down(6)
+        small = rgb
+        for _ in range(skipped):
+            small = pyramid(small)
+        rect = self._dlib.rectangle
+        scans = []
+        for lv in levels:
+            boxes, scores = self._scan(small, lv)
+            up = [pyramid.rect_up(rect(*(int(v) for v in b)), skipped) for b in boxes]
+            scans.append((np.array([[r.left(), r.top(), r.right(), r.bottom()] for r in up],
+                                   dtype=float).reshape(-1, 4), scores))
+        return scans
+
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Detect faces and their 68 landmarks.
 
@@ -417,12 +544,38 @@ class DlibDetector:
         list of Detection
             Largest box first; empty if no face was found.
         """
+        return self._detect(image, None)
+
+    def detect_sized(self, image: np.ndarray, face_size: float) -> list[Detection]:
+        """:meth:`detect` for a face about ``face_size`` px wide: with ``detect_scale="auto"``
+        the scan is as far down the pyramid as keeps that face :data:`SIZED_FACE_PX` px or more
+        wide (larger faces are found too; if none is found, the full-scale scan is run).
+
+        Parameters
+        ----------
+        image : ndarray
+            As for :meth:`detect`.
+        face_size : float
+            Expected face box width, pixels (e.g. the previous video frame's).
+
+        Returns
+        -------
+        list of Detection
+        """
+        if not (isinstance(face_size, (int, float, np.number)) and math.isfinite(face_size) and face_size > 0):
+            raise InputError(f"face_size must be a positive number of pixels, got {face_size!r}", param="face_size")
+        return self._detect(image, float(face_size))
+
+    def _detect(self, image: np.ndarray, face_size: float | None) -> list[Detection]:
         t0 = time.perf_counter()
         rgb = _to_rgb(image)
         base, fallback = self._levels(rgb.shape)
-        scans = [self._scan(rgb, lv) for lv in base]
-        if fallback and not any(len(s) for _, s in scans):
-            scans += [self._scan(rgb, lv) for lv in fallback]
+        skipped = self._skipped_levels(rgb.shape, face_size)
+        scans = self._scans(rgb, base, skipped) if skipped else []
+        if not any(len(s) for _, s in scans):  # full scale (also when the downscaled scan found nothing)
+            scans = [self._scan(rgb, lv) for lv in base]
+            if fallback and not any(len(s) for _, s in scans):
+                scans += [self._scan(rgb, lv) for lv in fallback]
         boxes = np.concatenate([b for b, _ in scans])
         scores = np.concatenate([s for _, s in scans])
         t1 = time.perf_counter()

@@ -227,6 +227,7 @@ def fit_image(
     min_score: float | None = None,
     max_pixels: int | None = DEFAULT_MAX_PIXELS,
     fitters: Fitters | None = None,
+    face_size: float | None = None,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -265,6 +266,10 @@ def fit_image(
     fitters : Fitters, optional
         The model's Fitters to fit with (a caller fitting many images, e.g. a video's frames,
         passes one so that the setup is precomputed once); default: new ones.
+    face_size : float, optional
+        The expected face box width in pixels (the tracker's re-detection: the previous frame's
+        face): a :class:`candidefit.photo.detect.SizedDetector` scans for it faster
+        (``detect_sized``); other detectors ignore it.
 
     Returns
     -------
@@ -317,9 +322,10 @@ def fit_image(
         if detector is None:
             raise InputError("no detector and no landmarks: give landmarks or install the detector")
         t = time.perf_counter()
-        from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
+        from candidefit.photo.detect import MIN_SCORE_DEFAULT, SizedDetector, select_faces
 
-        dets = list(detector.detect(img))
+        sized = face_size is not None and isinstance(detector, SizedDetector)
+        dets = list(detector.detect_sized(img, face_size) if sized else detector.detect(img))
         timing["detection"] = time.perf_counter() - t
         n_detected = len(dets)
         chosen = select_faces(dets, MIN_SCORE_DEFAULT if min_score is None else min_score, all_faces)
@@ -891,6 +897,13 @@ class RedetectionPolicy:
         if err is not None:
             self._errors = (self._errors + [err])[-self.history:]
 
+    @property
+    def face_size(self) -> float | None:
+        """Width (px) of the face's box in the last frame with a face (the size its re-detection
+        scans for, :meth:`candidefit.photo.detect.DlibDetector.detect_sized`); None after a frame
+        without a face."""
+        return None if self._box is None else float(self._box[2] - self._box[0])
+
     def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
         """The box of a tracked face: the landmarks' bounding box mapped as the last detection's
         box sat around its landmarks (the landmarks' own box before any detection).
@@ -955,7 +968,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       leak: float = WARM_START_LEAK,
                       min_score: float | None = None,
                       fitters: Fitters | None = None,
-                      box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
+                      box: Sequence[float] | None = None,
+                      face_size: float | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
 
     Parameters
@@ -978,6 +992,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
         landmarks are placed, by ``detector.landmarks_in`` (a
         :class:`candidefit.photo.detect.BoxLandmarker`); the face's ``box`` is this box, its
         ``confidence`` None and its ``source`` ``'tracker'``.
+    face_size : float, optional
+        When detecting: the expected face width (:func:`fit_image`).
 
     Returns
     -------
@@ -991,7 +1007,7 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
     if box is None:
         fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
-                        min_score=min_score, fitters=fitters)
+                        min_score=min_score, fitters=fitters, face_size=face_size)
     else:
         fit = _fit_in_box(frame, detector, box, model, options, start, fixed_shape, fitters)
     if not fit.faces:
@@ -1446,7 +1462,7 @@ def _track_frame(index: int, frame: np.ndarray, detector, policy: RedetectionPol
             return replace(fit, faces=(face,)), warm, reason, False
         redetected.append((index, lost))
     fit, warm, reason = fit_tracked_frame(frame, detector, model, options, previous, guard, fixed_shape,
-                                          min_score=min_score, fitters=fitters)
+                                          min_score=min_score, fitters=fitters, face_size=policy.face_size)
     _add_timing(stages, fit.timing)
     policy.record(index, frame, fit.faces[0] if fit.faces else None, detected=True)
     return fit, warm, reason, True
@@ -1570,22 +1586,24 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
 __all__ += ["DETECTOR_NAMES", "detector_scheme", "make_detector"]
 
 
-def _dlib_detector(tracking: bool, upsample: int | None, cnn: bool):
+def _dlib_detector(tracking: bool, upsample: int | None, cnn: bool, detect_scale: str | float):
     from candidefit.photo.detect import DlibDetector
 
-    return DlibDetector(upsample=upsample, cnn=cnn)
+    return DlibDetector(upsample=upsample, cnn=cnn, detect_scale=detect_scale)
 
 
-def _mediapipe_detector(tracking: bool, upsample: int | None, cnn: bool):
+def _mediapipe_detector(tracking: bool, upsample: int | None, cnn: bool, detect_scale: str | float):
     if upsample is not None or cnn:
         raise InputError("upsample and cnn are settings of the dlib detector, not of mediapipe", param="upsample")
+    if detect_scale != "auto":
+        raise InputError("detect_scale is a setting of the dlib detector, not of mediapipe", param="detect_scale")
     from candidefit.photo.mediapipe import MediaPipeDetector
 
     return MediaPipeDetector(tracking=tracking)
 
 
 #: The face detectors by name: (factory, landmark scheme of its detections).
-_DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool], Any], str]] = {
+_DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool, str | float], Any], str]] = {
     "dlib": (_dlib_detector, "ibug68"),
     "mediapipe": (_mediapipe_detector, "mediapipe478"),
 }
@@ -1594,7 +1612,7 @@ _DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool], Any], str]] = {
 DETECTOR_NAMES = tuple(_DETECTORS)
 
 
-def _detector_entry(name: str) -> tuple[Callable[[bool, int | None, bool], Any], str]:
+def _detector_entry(name: str) -> tuple[Callable[[bool, int | None, bool, str | float], Any], str]:
     key = str(name).strip().lower()
     if key not in _DETECTORS:
         raise InputError(f"detector must be one of {', '.join(DETECTOR_NAMES)}, got {name!r}", param="detector")
@@ -1616,7 +1634,8 @@ def detector_scheme(name: str) -> str:
     return _detector_entry(name)[1]
 
 
-def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int | None = None, cnn: bool = False):
+def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int | None = None, cnn: bool = False,
+                  detect_scale: str | float = "auto"):
     """A face and landmark detector by name.
 
     Parameters
@@ -1626,8 +1645,9 @@ def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int |
         ``'mediapipe'`` (:class:`~candidefit.photo.mediapipe.MediaPipeDetector`, 478 Face Mesh points).
     tracking : bool
         For a video: the MediaPipe detector follows the face from frame to frame (dlib: no effect).
-    upsample, cnn
-        dlib's settings (:class:`~candidefit.photo.detect.DlibDetector`); refused for mediapipe.
+    upsample, cnn, detect_scale
+        dlib's settings (:class:`~candidefit.photo.detect.DlibDetector`); refused for mediapipe
+        (``detect_scale`` other than ``'auto'``).
 
     Returns
     -------
@@ -1639,4 +1659,4 @@ def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int |
         Unknown name, dlib settings for mediapipe, or the detector's packages not installed
         (the message names the extra to install).
     """
-    return _detector_entry(name)[0](tracking, upsample, cnn)
+    return _detector_entry(name)[0](tracking, upsample, cnn, detect_scale)
