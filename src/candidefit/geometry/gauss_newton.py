@@ -195,8 +195,11 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
             c = float(np.einsum("ij,ij->", d_new, d_new))
             return (new, c, d_new) if c < cost else None
 
+        def damped(m: float, H: np.ndarray = H, g: np.ndarray = g) -> np.ndarray:
+            return solve(H, g, m)
+
         try:
-            state, mu, tries = damped_step(lambda m, H=H, g=g: solve(H, g, m), trial, mu, budget, rule.mu_min)
+            state, mu, tries = damped_step(damped, trial, mu, budget, rule.mu_min)
         except _InvalidStep:
             break
         solves += tries
