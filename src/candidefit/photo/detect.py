@@ -21,8 +21,8 @@ pyramid whose levels shrink by :data:`PYRAMID_STEP` (5/6); most of a scan's time
 largest levels, where only the smallest faces are found. A large image is therefore scanned
 ``m`` pyramid levels down (the image reduced by dlib's own ``pyramid_down(6)`` ``m`` times, the
 boxes mapped back to full resolution, the shape predictor run on the full image): the scan then
-sees the full scan's own pyramid levels without its ``m`` smallest face sizes, so it finds the
-same boxes (within 1-3 px on the shared photos) with the same scores. ``m`` keeps every face of
+sees exactly the full scan's own pyramid levels without its ``m`` smallest face sizes, so it
+finds the same faces with the same scores, the boxes within a pixel or two (rounded twice). ``m`` keeps every face of
 at least :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side findable, or, given the size
 of the face looked for (:meth:`DlibDetector.detect_sized`, the tracker's re-detection), scans
 that face at :data:`SIZED_FACE_PX` px or more; :func:`pyramid_levels` is the rule. A downscaled
@@ -514,21 +514,36 @@ class DlibDetector:
         return pyramid_levels(max(shape[:2]), face_size)
 
     def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Scans at upsampling ``levels`` of ``rgb`` taken ``skipped`` pyramid levels down, the
-        boxes mapped back to ``rgb``'s pixels."""
+        """Scans at upsampling ``levels`` of ``rgb``, skipping the ``skipped`` largest levels of
+        each scan's pyramid, the boxes in ``rgb``'s pixels.
+
+        A scan at upsampling ``u`` scans the pyramid of ``rgb`` doubled ``u`` times (dlib's
+        ``pyramid_up``: a bilinear resize to ``pyramid_down(2).rect_up`` of the image); skipping
+        ``m`` levels, the image is reduced by ``pyramid_down(6)`` ``m`` times first (dlib builds
+        its pyramid the same way) and scanned at upsampling 0, so the scan sees exactly the full
+        scan's levels from ``m`` on; its boxes are mapped back by ``rect_up`` (``m`` levels) and
+        ``pyramid_down(2).rect_down`` (``u`` times), as dlib maps its own.
+        """
         if skipped == 0:
             return [self._scan(rgb, lv) for lv in levels]
-        pyramid = self._dlib.pyramid_down(6)
-        small = rgb
-        for _ in range(skipped):
-            small = pyramid(small)
-        rect = self._dlib.rectangle
+        dlib = self._dlib
+        down6, down2, rect = dlib.pyramid_down(6), dlib.pyramid_down(2), dlib.rectangle
         scans = []
         for lv in levels:
-            boxes, scores = self._scan(small, lv)
-            up = [pyramid.rect_up(rect(*(int(v) for v in b)), skipped) for b in boxes]
-            scans.append((np.array([[r.left(), r.top(), r.right(), r.bottom()] for r in up],
-                                   dtype=float).reshape(-1, 4), scores))
+            img = rgb
+            for _ in range(lv):  # pyramid_up, as dlib's detector upsamples
+                up = down2.rect_up(rect(0, 0, img.shape[1] - 1, img.shape[0] - 1))
+                img = dlib.resize_image(np.ascontiguousarray(img), up.bottom() + 1, up.right() + 1)
+            for _ in range(skipped):
+                img = down6(np.ascontiguousarray(img))
+            boxes, scores = self._scan(np.ascontiguousarray(img), 0)
+            mapped = []
+            for b in boxes:
+                r = down6.rect_up(rect(*(int(v) for v in b)), skipped)
+                for _ in range(lv):
+                    r = down2.rect_down(r)
+                mapped.append((r.left(), r.top(), r.right(), r.bottom()))
+            scans.append((np.array(mapped, dtype=float).reshape(-1, 4), scores))
         return scans
 
     def detect(self, image: np.ndarray) -> list[Detection]:
