@@ -22,11 +22,12 @@ largest levels, where only the smallest faces are found. A large image is theref
 ``m`` pyramid levels down (the image reduced by dlib's own ``pyramid_down(6)`` ``m`` times, the
 boxes mapped back to full resolution, the shape predictor run on the full image): the scan then
 sees exactly the full scan's own pyramid levels without its ``m`` smallest face sizes, so it
-finds the same faces with the same scores, the boxes within a pixel or two (rounded twice). ``m`` keeps every face of
-at least :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side findable, or, given the size
-of the face looked for (:meth:`DlibDetector.detect_sized`, the tracker's re-detection), scans
-that face at :data:`SIZED_FACE_PX` px or more; :func:`pyramid_levels` is the rule. A downscaled
-scan that finds nothing is followed by the full-scale scan.
+finds the same faces with the same scores, the boxes within a pixel or two (rounded twice).
+``m`` keeps every face of at least :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side
+findable, or, given the size of the face looked for (:meth:`DlibDetector.detect_sized`, the
+tracker's re-detection), scans that face at :data:`SIZED_FACE_PX` px or more;
+:func:`pyramid_levels` is the rule. A downscaled scan that finds nothing is followed by the
+full-scale scan.
 
 Which detections are fitted is decided by :func:`select_faces`: the detector's score against
 :data:`MIN_SCORE_DEFAULT`, then size among the detections of comparable score
