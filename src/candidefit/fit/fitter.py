@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Generator, Iterable
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from candidefit.fit.setup import FitSetup, prepare
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
+
+if TYPE_CHECKING:
+    from candidefit.util.workers import WorkerPool
 
 __all__ = [
     "Fitter",
@@ -242,10 +245,12 @@ class Fitter:
                                                    hinge_weight=self.options.prior_hinge_weight)
         self._threads: Any = None  # threadpoolctl's controller, made at the first fit (not pickled)
         self._prepared: dict[bool, _Prepared] = {}
+        self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_threads"] = None  # holds library handles; a worker process makes its own
+        state["_pool"] = None  # the workers are this process's
         return state
 
     def _one_blas_thread(self):
@@ -306,20 +311,71 @@ class Fitter:
             outcome = self._solve(posed, t_start)
         return prep.result(posed.problem.f, outcome.image_size, outcome)
 
-    def fit_many(self, batch: Iterable, jobs: int = 1) -> list[FitResult]:
-        """Fit many faces, in ``jobs`` worker processes (one BLAS thread each).
+    def start_workers(self, jobs: int) -> WorkerPool:
+        """Start ``jobs`` worker processes that this Fitter holds for :meth:`fit_many` until
+        :meth:`close` (a pool it held before is closed first).
+
+        The start-up is paid here, not by each ``fit_many``: one fit in this process (so the
+        forked workers inherit the loaded compiled kernels), the fork, then one fit in every
+        worker (its first-touch copies of memory). The warm-up face is the mean face seen from
+        the front; a scheme whose points cannot be fitted that way is simply not warmed up.
+
+        Parameters
+        ----------
+        jobs : int
+            Worker processes (>= 1; 1 keeps this process free while they fit).
+
+        Returns
+        -------
+        WorkerPool
+            The held workers; a context manager whose exit closes them
+            (``with fitter.start_workers(2): ...``).
+
+        Raises
+        ------
+        InputError
+            ``jobs`` is not a whole number >= 1.
+        CandidefitError
+            A worker died or did not start.
+        """
+        from candidefit.util.workers import WorkerPool
+
+        jobs = _check_jobs(jobs)
+        self.close()
+        _warm_up(self)
+        self._pool = WorkerPool(jobs, state=self, warm_up=_warm_up, what="a fit_many")
+        return self._pool
+
+    def close(self) -> None:
+        """Stop the workers of :meth:`start_workers`, if any (and wait for them to exit)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.close()
+
+    def __enter__(self) -> Fitter:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def fit_many(self, batch: Iterable, jobs: int | None = None) -> list[FitResult]:
+        """Fit many faces, in worker processes (one BLAS thread each): the ones this Fitter
+        holds (:meth:`start_workers`), else ``jobs`` workers started for this call.
 
         Each worker holds this Fitter (its setup is not made again) and fits chunks of
         consecutive faces; it sends back only the arrays and numbers of each fit, from which the
         results are made here, in input order. The results are those of ``fit`` (and the same
-        for any ``jobs``, bit for bit, but for ``diagnostics.time_s``).
+        for any ``jobs``, bit for bit, but for ``diagnostics.time_s``). After a worker died or
+        an interrupt, the held workers are gone (closed) and later calls start their own.
 
         Parameters
         ----------
         batch : iterable
             Landmark arrays (M, 2), or ``(landmarks, image_size)`` tuples.
-        jobs : int
-            Worker processes (1: in this process).
+        jobs : int, optional
+            Worker processes. None (default): the held workers, or this process when there are
+            none; the held workers' number: those; 1: this process; other numbers: workers
+            started for this call and stopped after it.
 
         Returns
         -------
@@ -330,24 +386,49 @@ class Fitter:
         ------
         InputError
             ``jobs`` is not a whole number >= 1, or a face's input is bad (the first).
+        CandidefitError
+            A worker process died.
         """
-        from candidefit.util.workers import chunk_size_for, map_in_workers
+        from candidefit.util.workers import WorkerPool, chunk_size_for
 
-        if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-            raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
+        if jobs is not None:
+            jobs = _check_jobs(jobs)
+        if self._pool is not None and not self._pool.running:  # closed by its context or an error
+            self._pool = None
+        pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
+        n_jobs = pool.jobs if pool is not None else jobs or 1
         items = [_batch_item(item) for item in batch]
-        prep = self._prepared_for(False)
-        size = chunk_size_for(len(items), int(jobs))
+        size = chunk_size_for(len(items), n_jobs)
         chunks = [items[i:i + size] for i in range(0, len(items), size)]
-        packed = map_in_workers(_fit_chunk, chunks, int(jobs), state=self, chunk_size=1, what="a fit_many")
-        outcomes = [outcome for chunk in packed for outcome in _unpack_chunk(chunk)]
-        results = []
-        for (landmarks, _), outcome in zip(items, outcomes, strict=True):
-            if isinstance(outcome, InputError):
-                raise outcome
-            # the feature points as the worker took them (its input was valid, so no checks again)
-            f = _real_array(landmarks, "landmarks")[prep.point_indices]
-            results.append(prep.result(f, outcome.image_size, outcome))
+        if pool is not None:
+            return self._collect(items, size, pool.map_chunks(_fit_chunk, chunks, chunk_size=1))
+        if n_jobs > 1 and len(chunks) > 1:  # workers for this call only
+            with WorkerPool(min(n_jobs, len(chunks)), state=self, what="a fit_many") as temporary:
+                return self._collect(items, size, temporary.map_chunks(_fit_chunk, chunks, chunk_size=1))
+        with self._one_blas_thread():
+            return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
+
+    def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
+        """The results of fit_many's ``items`` from ``parts``, the packed chunks (of ``size``
+        items, :func:`_fit_chunk`) as ``(chunk number, [packed])`` in any order: each made as its
+        chunk arrives (while the workers fit the next), put in input order; the first bad input
+        (in input order) raised once all are in."""
+        from contextlib import closing
+
+        prep = self._prepared_for(False)
+        results: list = [None] * len(items)
+        bad: dict[int, InputError] = {}
+        with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
+            for k, (packed,) in chunks:
+                for i, outcome in enumerate(_unpack_chunk(packed), start=k * size):
+                    if isinstance(outcome, InputError):
+                        bad[i] = outcome
+                        continue
+                    # the feature points as the worker took them (its input was valid, so no checks again)
+                    f = _real_array(items[i][0], "landmarks")[prep.point_indices]
+                    results[i] = prep.result(f, outcome.image_size, outcome)
+        if bad:
+            raise bad[min(bad)]
         return results
 
     # the skeleton ---------------------------------------------------------------------------
@@ -587,6 +668,31 @@ class _Prepared:
 # ------------------------------------------------------------------------------------------
 # fit_many's workers
 # ------------------------------------------------------------------------------------------
+
+def _check_jobs(jobs) -> int:
+    """``jobs`` as an int, or InputError unless it is a whole number >= 1."""
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
+    return int(jobs)
+
+
+def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
+    """The warm-up face of :meth:`Fitter.start_workers`: the model's mean face seen from the
+    front (150 px per model unit, centred in 640 x 480), NaN where a point has no vertex."""
+    f = np.full((scheme.n_points, 2), np.nan)
+    X = model.vertices[np.asarray(scheme.vertex_indices)]
+    f[np.asarray(scheme.point_indices)] = np.column_stack([320.0 + 150.0 * X[:, 0], 240.0 - 150.0 * X[:, 1]])
+    return f
+
+
+def _warm_up(fitter: Fitter) -> None:
+    """One fit of :func:`_warm_landmarks` (its result dropped; a face the scheme cannot fit
+    this way is skipped): loads the compiled kernels and touches the setup's memory."""
+    try:
+        fitter.fit(_warm_landmarks(fitter.scheme, fitter.model), image_size=(640, 480))
+    except InputError:
+        pass
+
 
 def _batch_item(item) -> tuple:
     """``(landmarks, image_size)`` of a batch item: a ``(landmarks, image_size)`` tuple, or landmarks."""

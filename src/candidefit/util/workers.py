@@ -10,12 +10,15 @@ the running workers terminated at once; a worker that dies is one :class:`Candid
 :func:`map_in_workers` is the map both ``Fitter.fit_many`` and ``candidefit evaluate`` run on:
 each worker holds one ``state`` object (a Fitter, the evaluation's Fitters), given once when it
 starts (inherited through ``fork``, not pickled per task), the tasks go in chunks and the results
-come back in input order, so the output does not depend on the number of workers.
+come back in input order, so the output does not depend on the number of workers. It runs on
+a :class:`WorkerPool`, which a caller may also hold across many maps (``Fitter.start_workers``),
+so that the workers' start-up (fork, first-touch copies of memory, a warm-up) is paid once.
 """
 
 from __future__ import annotations
 
 import os
+import weakref
 from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -24,7 +27,7 @@ from typing import Any
 
 from candidefit.errors import CandidefitError
 
-__all__ = ["map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
+__all__ = ["WorkerPool", "map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
 
 
 def usable_cpus() -> int:
@@ -56,12 +59,29 @@ def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters:
         initializer(*initargs)
 
 
-#: The state of this worker process for :func:`map_in_workers` (set by its initializer).
+#: This worker process's ``[state, start barrier]`` (set by its initializer, :func:`_set_worker_state`).
 _worker_state: list = []
 
 
-def _set_worker_state(state: Any) -> None:
-    _worker_state[:] = [state]
+def _set_worker_state(box: list, barrier: Any) -> None:
+    """A worker's initializer: the state (the one item of ``box``, which the caller empties once
+    every worker has started) and the barrier of :func:`_once_per_worker`."""
+    _worker_state[:] = [box[0], barrier]
+
+
+def _once_per_worker(fn: Callable | None, timeout: float) -> tuple[int, Any]:
+    """One of the tasks of :meth:`WorkerPool.each`: wait until every worker holds one (so each
+    runs exactly one), then ``(process id, fn(state))`` (None without ``fn``)."""
+    state, barrier = _worker_state
+    barrier.wait(timeout)
+    return os.getpid(), None if fn is None else fn(state)
+
+
+def worker_cpu_seconds(state: Any) -> float:
+    """The CPU time of the worker process that runs it (for :meth:`WorkerPool.each`)."""
+    import time
+
+    return time.process_time()
 
 
 def _run_chunk(chunk: tuple[int, Callable, Sequence]) -> tuple[int, list]:
@@ -124,8 +144,6 @@ def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, 
     CandidefitError
         A worker process died.
     """
-    from contextlib import closing
-
     tasks = list(tasks)
     total = len(tasks)
     if jobs <= 1 or total <= 1:
@@ -138,19 +156,229 @@ def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, 
                 if progress is not None:
                     progress(len(out), total)
         return out
-    jobs = min(int(jobs), total)
-    size = chunk_size_for(total, jobs) if chunk_size is None else max(1, int(chunk_size))
-    chunks = [(i, fn, tasks[i:i + size]) for i in range(0, total, size)]
-    parts: dict[int, list] = {}
-    done = 0
-    results = run_in_workers(_run_chunk, chunks, jobs, initializer=_set_worker_state, initargs=(state,), what=what)
-    with closing(results):  # an exception here (Ctrl-C during progress) also terminates the workers at once
-        for start, part in results:
-            parts[start] = part
-            done += len(part)
-            if progress is not None:
-                progress(done, total)
-    return [r for start in sorted(parts) for r in parts[start]]
+    with WorkerPool(min(int(jobs), total), state, what=what) as pool:
+        return pool.map(fn, tasks, chunk_size, progress)
+
+
+class WorkerPool:
+    """``jobs`` worker processes (one BLAS thread each) that hold ``state``, given once when they
+    start, and run :meth:`map` calls until :meth:`close`.
+
+    The start-up (fork, the first-touch copies of memory, ``warm_up(state)`` in every worker) is
+    over when the constructor returns, so a held pool pays it once, not per map. Ctrl-C and
+    errors behave as in :func:`run_in_workers`: the workers ignore SIGINT; on Ctrl-C or any error
+    during a map the workers are terminated at once and the pool is closed; a worker that dies
+    is one :class:`CandidefitError` (the pool closed). A pool is a context manager (its exit
+    closes it); one that is garbage-collected open shuts its workers down.
+
+    Parameters
+    ----------
+    jobs : int
+        Worker processes (>= 1).
+    state : object, optional
+        What each worker holds (inherited through ``fork``; pickled once per worker otherwise).
+    warm_up : callable(state), optional
+        A module-level function each worker runs once at its start (e.g. a first fit).
+    what : str
+        Names the pool in errors ("a fit_many worker process died").
+    start_timeout : float
+        Seconds a started worker waits for the others before the start fails.
+
+    Raises
+    ------
+    CandidefitError
+        A worker died or did not start.
+    """
+
+    def __init__(self, jobs: int, state: Any = None, warm_up: Callable | None = None, what: str = "a worker",
+                 start_timeout: float = 300.0):
+        import multiprocessing
+        import warnings
+
+        jobs = int(jobs)
+        if jobs < 1:
+            raise ValueError(f"jobs must be >= 1, got {jobs}")
+        self.what = what
+        controller = None
+        if multiprocessing.get_start_method() == "fork":  # inherited, not pickled
+            from threadpoolctl import ThreadpoolController
+
+            controller = ThreadpoolController()
+        box = [state]  # emptied once every worker has it: the pool keeps no reference to the state
+        barrier = multiprocessing.get_context().Barrier(jobs)
+        self.jobs = jobs
+        self._timeout = float(start_timeout)
+        self._ex: ProcessPoolExecutor | None = ProcessPoolExecutor(
+            max_workers=jobs, initializer=_init_worker,
+            initargs=(_set_worker_state, (box, barrier), list(warnings.filters), controller))
+        self._finalizer = weakref.finalize(self, _shutdown_in_owner, self._ex, os.getpid())
+        try:
+            with _sigint_deferred():  # the workers are forked in here (at the first submit)
+                started = self._submit_each(warm_up)
+            #: The workers' process ids.
+            self.pids = tuple(sorted(pid for pid, _ in self._results_of_each(started)))
+        finally:
+            box.clear()
+
+    def each(self, fn: Callable) -> list:
+        """``fn(state)`` run once in every worker (e.g. :func:`worker_cpu_seconds`), in the
+        order of :attr:`pids`.
+
+        Parameters
+        ----------
+        fn : callable(state)
+            A module-level function (picklable).
+
+        Returns
+        -------
+        list
+
+        Raises
+        ------
+        CandidefitError
+            The pool is closed, or a worker died (the pool is then closed).
+        """
+        by_pid = dict(self._results_of_each(self._submit_each(fn)))
+        return [by_pid[pid] for pid in self.pids]
+
+    def _submit_each(self, fn: Callable | None) -> list:
+        ex = self._open()
+        try:
+            return [ex.submit(_once_per_worker, fn, self._timeout) for _ in range(self.jobs)]
+        except BaseException as exc:
+            self._fail(exc)
+            raise
+
+    def _results_of_each(self, futures: list) -> list:
+        import threading
+
+        try:
+            return [fut.result() for fut in futures]
+        except threading.BrokenBarrierError:
+            self._terminate()
+            raise CandidefitError(f"{self.what} workers did not all answer within {self._timeout:g} s") from None
+        except BaseException as exc:
+            self._fail(exc)
+            raise
+
+    def _open(self) -> ProcessPoolExecutor:
+        """The executor, or CandidefitError when the pool is closed."""
+        if self._ex is None:
+            raise CandidefitError(f"{self.what} pool is closed (closed, or a worker died or was interrupted); "
+                                  "start new workers")
+        return self._ex
+
+    def _fail(self, exc: BaseException) -> None:
+        """After ``exc`` (Ctrl-C, a dead worker, an error of a task): the workers terminated at
+        once; a dead worker (``BrokenProcessPool``) raised as one CandidefitError."""
+        self._terminate()
+        if isinstance(exc, BrokenProcessPool):
+            raise _dead_worker(self.what, exc) from None
+
+    @property
+    def running(self) -> bool:
+        """Whether the workers are there (not closed, not terminated after an error)."""
+        return self._ex is not None
+
+    def map(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None,
+            progress: Callable[[int, int], None] | None = None) -> list:
+        """``[fn(state, t) for t in tasks]``, computed by the workers in chunks of ``chunk_size``
+        consecutive tasks (default :func:`chunk_size_for`), in input order.
+
+        Parameters
+        ----------
+        fn : callable(state, task)
+            A module-level function (picklable).
+        tasks : sequence
+        chunk_size : int, optional
+        progress : callable(done, total), optional
+            Called in this process after each chunk (in the order they finish).
+
+        Returns
+        -------
+        list
+
+        Raises
+        ------
+        CandidefitError
+            The pool is closed, or a worker died (the pool is then closed).
+        """
+        from contextlib import closing
+
+        tasks = list(tasks)
+        parts: dict[int, list] = {}
+        done = 0
+        with closing(self.map_chunks(fn, tasks, chunk_size)) as chunks:  # Ctrl-C in progress: workers go too
+            for start, part in chunks:
+                parts[start] = part
+                done += len(part)
+                if progress is not None:
+                    progress(done, len(tasks))
+        return [r for start in sorted(parts) for r in parts[start]]
+
+    def map_chunks(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None) -> Generator:
+        """Yield ``(start, [fn(state, t) for t in tasks[start:start + chunk_size]])`` for the
+        chunks of ``tasks`` (default size :func:`chunk_size_for`) as the workers finish them, so
+        that the caller works on one while the workers compute the next. Close the generator
+        (:func:`contextlib.closing`) when stopping early: the workers are then terminated.
+
+        Parameters
+        ----------
+        fn : callable(state, task)
+            A module-level function (picklable).
+        tasks : sequence
+        chunk_size : int, optional
+
+        Yields
+        ------
+        (int, list)
+
+        Raises
+        ------
+        CandidefitError
+            The pool is closed, or a worker died (the pool is then closed).
+        """
+        ex = self._open()
+        tasks = list(tasks)
+        size = chunk_size_for(len(tasks), self.jobs) if chunk_size is None else max(1, int(chunk_size))
+        try:
+            futures = [ex.submit(_run_chunk, (i, fn, tasks[i:i + size])) for i in range(0, len(tasks), size)]
+            for fut in as_completed(futures):
+                yield fut.result()
+        except BaseException as exc:  # Ctrl-C, a dead worker, an error of fn, closed early: the workers go
+            self._fail(exc)
+            raise
+
+    def close(self) -> None:
+        """Stop the workers (they finish nothing queued: no map runs here) and wait for them to exit."""
+        ex, self._ex = self._ex, None
+        if ex is not None:
+            self._finalizer.detach()
+            ex.shutdown(wait=True, cancel_futures=True)
+
+    def _terminate(self) -> None:
+        ex, self._ex = self._ex, None
+        if ex is not None:
+            self._finalizer.detach()
+            _terminate_workers(ex)
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+
+def _dead_worker(what: str, exc: BaseException) -> CandidefitError:
+    """The one error of a worker that died (killed: out of memory, a signal)."""
+    return CandidefitError(f"{what} worker process died ({exc}); nothing was written; try fewer jobs")
+
+
+def _shutdown_in_owner(ex: ProcessPoolExecutor, owner_pid: int) -> None:
+    """A garbage-collected pool's finalizer: let the workers exit (without waiting here, which a
+    collection in any thread could not always do); in a forked copy of the owner, nothing."""
+    if os.getpid() == owner_pid:
+        ex.shutdown(wait=False, cancel_futures=True)
 
 
 def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
@@ -202,8 +430,7 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
             try:
                 yield fut.result()
             except BrokenProcessPool as exc:  # a worker was killed (out of memory, a signal)
-                raise CandidefitError(f"{what} worker process died ({exc}); nothing was written; "
-                                      "try fewer jobs") from None
+                raise _dead_worker(what, exc) from None
     except BaseException:
         if ex is not None:
             _terminate_workers(ex)
