@@ -90,14 +90,41 @@ def test_eos_missing_gives_none(monkeypatch, eos_dir, tmp_path_factory):
 
 def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
     monkeypatch.setitem(sys.modules, "eos", _fake_eos(3.0, 1.0, []))
-    out = run_benchmark(model, n=2, methods=["DLT-S-lambda", "A6-WP"], repeat=1, eos_dir=eos_dir, jobs=(1,))
+    out = run_benchmark(model, n=2, methods=["DLT-S-lambda", "A6-WP"], repeat=1, eos_dir=eos_dir, jobs=(1,),
+                        fit_many_faces=9)
     d = out["methods"]["DLT-S-lambda"]
     assert out["proposed_ms_median"] == d["cpu_ms_median"] == d["ms_median"]
     assert out["proposed_wall_ms_median"] == d["wall_ms_median"]
     assert out["reference_ms_median"] == out["methods"]["A6-WP"]["cpu_ms_median"]
-    assert set(out["fit_many_faces_per_s"]) == {"1"} and out["fit_many_faces_per_s"]["1"] > 0
+    fixed = out["proposed_fixed_contour"]
+    assert out["proposed_fixed_contour_ms_median"] == fixed["cpu_ms_median"] > 0 and fixed["mse_px2_mean"] > 0
+    assert set(out["fit_many_faces_per_s"]) == set(out["fit_many_startup_s"]) == {"1"}
+    assert out["fit_many_faces"] == 10  # the 2 faces repeated to at least 9
+    assert out["fit_many_faces_per_s"]["1"] > 0 and out["fit_many_startup_s"]["1"] > 0
+    assert out["fit_many_cpu_ms_per_face"]["1"] > 0.1  # the worker's CPU time is counted
     assert out["eos_ms_median"] >= 2.9 and out["eos_no_contour_ms_median"] >= 0.9 and out["eos_faces"] == 2
+    assert out["eos_ms_p90"] >= out["eos_ms_median"] and out["eos_wall_ms_median"] >= 2.9
+    assert out["eos_ratio"] == pytest.approx(out["eos_ms_median"] / out["proposed_ms_median"])
+    assert out["eos_no_contour_ratio"] == pytest.approx(out["eos_no_contour_ms_median"] / fixed["cpu_ms_median"])
+    assert len(out["load_average"]) == 3
     monkeypatch.setitem(sys.modules, "eos", None)
     out = run_benchmark(model, n=1, methods=["A6-WP"], eos_dir=eos_dir, jobs=())
     assert out["eos_ms_median"] is None and out["eos_no_contour_ms_median"] is None
-    assert out["fit_many_faces_per_s"] == {} and "proposed_ms_median" not in out
+    assert out["eos_ratio"] is None and out["eos_no_contour_ratio"] is None
+    assert out["fit_many_faces_per_s"] == {} and out["fit_many_startup_s"] == {} and out["fit_many_faces"] == 0
+    assert "proposed_ms_median" not in out and "proposed_fixed_contour" not in out
+
+
+def test_eos_itself_on_three_faces(model, shared_dir):
+    """The installed eos-py (the ``eos`` extra) on 3 bench faces beside candidefit: every eos
+    figure finite, its contour search slower than its fit without it, the ratios of the medians."""
+    pytest.importorskip("eos", reason="eos-py is not installed (pip install candidefit[eos])")
+    eos_dir = shared_dir / "eos-sfm"
+    if not all((eos_dir / name).is_file() for name in EOS_FILES):
+        pytest.skip(f"the Surrey Face Model files are not in {eos_dir}")
+    out = run_benchmark(model, n=3, methods=["DLT-S-lambda"], repeat=1, eos_dir=eos_dir, jobs=())
+    keys = [k for k in out if k.startswith("eos_") and k.endswith(("_median", "_p90", "_ratio"))]
+    assert len(keys) == 10 and all(np.isfinite(out[k]) and out[k] > 0 for k in keys), {k: out[k] for k in keys}
+    assert out["eos_faces"] == 3
+    assert out["eos_ms_median"] > out["eos_no_contour_ms_median"]
+    assert out["eos_ratio"] == pytest.approx(out["eos_ms_median"] / out["proposed_ms_median"])

@@ -153,7 +153,11 @@ def bench(
     json_out: bool = JsonOpt,
 ):
     """CPU and wall time per fit (median, p90) of every method on a fixed, seeded set of synthetic faces
-    (one thread), fit_many faces/s with 1 and 2 workers, and eos on the same faces when installed."""
+    (one thread; DLT-S-lambda also with the contour fixed); fit_many's steady-state faces/s with 1 and
+    2 workers held by the Fitter (started and warmed up before the timed call, which fits the faces
+    repeated to at least 1,000; the start-up is reported on its own, with the CPU time per face of the
+    workers and this process); eos fit_shape_and_pose on the same faces, with and without its contour,
+    when eos-py is installed, and the ratios to candidefit."""
     if video is not None:  # the video benchmark (cli/photo.py)
         from candidefit.cli.photo import bench_video
 
@@ -174,21 +178,41 @@ def bench(
         return
     if out["eos_ms_median"] is None:
         warning_line("eos-py is not installed (or its model files are missing): no eos times")
+    _print_bench(out)
+
+
+def _print_bench(out: dict) -> None:
+    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"time per fit (ms), {faces} synthetic iBUG-68 faces, 1 thread, CPU and wall")
+    load = out.get("load_average")
+    t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
+                    + (f" (load {load[0]:.1f})" if load else ""))
     t.add_column("method", no_wrap=True)
     for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
         t.add_column(col, justify="right")
-    for name, d in out["methods"].items():
+    rows = list(out["methods"].items())
+    if out.get("proposed_fixed_contour"):
+        rows.append(("DLT-S-lambda, contour fixed", out["proposed_fixed_contour"]))
+    for name, d in rows:
         t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
                   f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+    if out["eos_ms_median"] is not None:
+        for label, key in (("eos fit_shape_and_pose", "eos"), ("eos, without its contour", "eos_no_contour")):
+            t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
+                               ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
+        ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
+                  f"eos without its contour / DLT-S-lambda with the contour fixed {out['eos_no_contour_ratio']:.1f}x"
+                  if out["eos_no_contour_ratio"] else ""]
+        t.caption = "CPU medians: " + "; ".join(r for r in ratios if r)
     Console().print(t)
     if out["fit_many_faces_per_s"]:
-        rates = ", ".join(f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''}"
-                          for k, v in out["fit_many_faces_per_s"].items())
-        typer.echo(f"fit_many (DLT-S-lambda, wall time, worker start-up included): {rates}")
+        rates = ", ".join(
+            f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
+            f"{out['fit_many_cpu_ms_per_face'][k]:.2f} ms CPU a face)" for k, v in out["fit_many_faces_per_s"].items())
+        typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
+                   f"workers started and warmed up before): {rates}")
     if out["eos_ms_median"] is not None:
         typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
                    f"{out['eos_ms_median']:.2f} ms with its default contour, "

@@ -5,14 +5,18 @@ one BLAS thread, after one warm-up fit per method (precomputation is cached per 
 scheme, as in any real use). Each fit is timed twice at once: CPU time of this process
 (:func:`time.process_time`, which a loaded machine does not inflate) and wall time
 (:func:`time.perf_counter`); each face's time is the median of its ``repeat`` fits and the report
-gives the median and 90th percentile over faces. It also measures the throughput of
-:meth:`~candidefit.fit.fitter.Fitter.fit_many` with 1 and 2 workers and, when the eos library
-is installed (``pip install eos-py``), times eos's ``fit_shape_and_pose`` on the same faces' landmarks,
-with its default contour fitting and without it.
+gives the median and 90th percentile over faces; DLT-S-lambda is also timed with the contour
+fixed. It measures the steady-state throughput of :meth:`~candidefit.fit.fitter.Fitter.fit_many`
+with 1 and 2 workers held by the Fitter (started and warmed up before the timed call, which fits
+the faces repeated to at least :data:`FIT_MANY_FACES`; the start-up is reported on its own) and,
+when the eos library is installed (``pip install candidefit[eos]``), times eos's
+``fit_shape_and_pose`` on the same faces' landmarks, with its default contour fitting and without it.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -24,13 +28,17 @@ from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
+from candidefit.util.workers import worker_cpu_seconds
 
-__all__ = ["benchmark_faces", "median_p90", "run_benchmark", "run_eos_benchmark", "run_eos_on_faces",
-           "run_video_benchmark"]
+__all__ = ["benchmark_faces", "fit_many_throughput", "median_p90", "run_benchmark", "run_eos_benchmark",
+           "run_eos_on_faces", "run_video_benchmark"]
 
 PROPOSED = "DLT-S-lambda"
 REFERENCE = "A6-WP"
 IMAGE_SIZE = (640, 480)
+#: The timed ``fit_many`` call fits the bench faces repeated to at least this many (steady state:
+#: the 50 faces alone take less than the workers' start-up).
+FIT_MANY_FACES = 1000
 
 
 def median_p90(values) -> tuple[float, float]:
@@ -85,29 +93,70 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
     return scheme, [face.landmarks_at(noise_px) for face in faces]
 
 
-def _fit_many_faces_per_s(model: CandideModel, scheme, faces, jobs) -> dict:
-    """Faces per second (wall time) of ``Fitter(...).fit_many(faces, jobs=j)`` for DLT-S-lambda, for each
-    ``j`` in ``jobs``; the fitter's setup and a warm-up fit come first, the worker processes'
-    start-up is included in the time.
+def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces: int = FIT_MANY_FACES) -> dict:
+    """Steady-state throughput of ``Fitter(...).fit_many`` for DLT-S-lambda with ``j`` workers held
+    by the Fitter, for each ``j`` in ``jobs``.
+
+    For each ``j``: :meth:`~candidefit.fit.fitter.Fitter.start_workers` (timed: the start-up, with
+    its warm-up fits), one untimed ``fit_many`` of a few faces, then the timed call over ``faces``
+    repeated to at least ``n_faces`` (wall time; CPU time of this process and the workers).
+
+    Parameters
+    ----------
+    model : CandideModel
+    scheme : LandmarkScheme
+    faces : list of ndarray (68, 2)
+    jobs : sequence of int
+        Worker counts.
+    n_faces : int
+        The least number of faces of the timed call.
 
     Returns
     -------
     dict
-        ``str(j)`` → faces per second.
+        ``faces_per_s``, ``startup_s`` (wall), ``cpu_ms_per_face`` (this process and the workers):
+        each ``str(j)`` → value; ``faces`` (of the timed call).
     """
-    fitter = Fitter(model, scheme, method=PROPOSED)
-    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
-    batch = [(f, IMAGE_SIZE) for f in faces]
-    out = {}
+    repeats = max(1, math.ceil(int(n_faces) / max(1, len(faces))))
+    batch = [(f, IMAGE_SIZE) for f in faces] * repeats
+    rates, startup, cpu = {}, {}, {}
     for j in jobs:
+        fitter = Fitter(model, scheme, method=PROPOSED)
         t0 = time.perf_counter()
-        fitter.fit_many(batch, jobs=j)
-        out[str(j)] = len(faces) / (time.perf_counter() - t0)
-    return out
+        with fitter.start_workers(j) as pool:
+            startup[str(j)] = time.perf_counter() - t0
+            fitter.fit_many(batch[:4 * j])  # the first call's own costs (pickling code paths) too
+            c0, w0 = time.process_time(), sum(pool.each(worker_cpu_seconds))
+            t0 = time.perf_counter()
+            fitter.fit_many(batch)
+            wall = time.perf_counter() - t0
+            c1, w1 = time.process_time(), sum(pool.each(worker_cpu_seconds))
+        rates[str(j)] = len(batch) / wall
+        cpu[str(j)] = ((c1 - c0) + (w1 - w0)) * 1000.0 / len(batch)
+    return {"faces_per_s": rates, "startup_s": startup, "cpu_ms_per_face": cpu, "faces": len(batch)}
+
+
+def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
+    """CPU and wall time per fit of ``fitter`` on ``faces`` (after one warm-up fit): median and p90
+    over faces of each face's median of ``repeat`` fits, and the mean MSE and e_flip."""
+    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
+    cpu, wall, mses, flips = [], [], [], []
+    for f in faces:
+        c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
+        cpu.append(c)
+        wall.append(w)
+        mses.append(r.mse_px2)
+        flips.append(r.e_flip)
+    cpu_med, cpu_p90 = median_p90(cpu)
+    wall_med, wall_p90 = median_p90(wall)
+    return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
+            "ms_median": cpu_med, "ms_p90": cpu_p90,
+            "mse_px2_mean": float(np.mean(mses)), "e_flip_mean": float(np.mean(flips))}
 
 
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
-                  progress=None, eos_dir: Path | None = None, jobs=(1, 2)) -> dict:
+                  progress=None, eos_dir: Path | None = None, jobs=(1, 2),
+                  fit_many_faces: int = FIT_MANY_FACES) -> dict:
     """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces`, ``fit_many``
     throughput and, with ``eos_dir`` and eos installed, eos's ``fit_shape_and_pose`` on the same faces.
 
@@ -126,57 +175,62 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
         The Surrey Face Model files for eos; None skips eos (its keys are None).
     jobs : sequence of int
         Worker counts of the ``fit_many`` throughput (empty: skip it).
+    fit_many_faces : int
+        The least number of faces of the timed ``fit_many`` call (:func:`fit_many_throughput`).
 
     Returns
     -------
     dict
-        ``faces``, ``seed``, ``landmarks``, ``threads``, ``repeat``; ``methods`` (name →
-        ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median", "wall_ms_p90", "ms_median", "ms_p90",
-        "mse_px2_mean", "e_flip_mean"}``, where ``ms_median``/``ms_p90`` repeat the CPU figures for
-        compatibility); ``proposed_ms_median`` (CPU, DLT-S-lambda), ``proposed_wall_ms_median``
-        (wall, DLT-S-lambda), ``reference_ms_median`` (CPU, A6-WP); ``fit_many_faces_per_s``
-        (``{"1": ..., "2": ...}``, DLT-S-lambda, wall time including worker start-up);
-        ``eos_ms_median``, ``eos_no_contour_ms_median`` (CPU; None without eos) and ``eos_faces``.
+        ``faces``, ``seed``, ``landmarks``, ``threads``, ``repeat``, ``load_average`` (1, 5, 15 min, at
+        the start); ``methods`` (name → ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median",
+        "wall_ms_p90", "ms_median", "ms_p90", "mse_px2_mean", "e_flip_mean"}``, where
+        ``ms_median``/``ms_p90`` repeat the CPU figures for compatibility); ``proposed_ms_median``
+        (CPU, DLT-S-lambda), ``proposed_wall_ms_median`` (wall, DLT-S-lambda), ``reference_ms_median``
+        (CPU, A6-WP); ``proposed_fixed_contour`` (the same figures of DLT-S-lambda with
+        ``contour='fixed'``, when DLT-S-lambda is run) and its ``proposed_fixed_contour_ms_median``;
+        ``fit_many_faces_per_s``, ``fit_many_startup_s``, ``fit_many_cpu_ms_per_face`` (each ``{"1":
+        ..., "2": ...}``, :func:`fit_many_throughput`, DLT-S-lambda) and ``fit_many_faces``;
+        ``eos`` figures of :func:`run_eos_on_faces` (``eos_ms_median``, ``eos_no_contour_ms_median``
+        CPU, ...; None without eos), ``eos_faces``, ``eos_ratio`` (eos default / DLT-S-lambda, CPU
+        medians) and ``eos_no_contour_ratio`` (eos without its contour / DLT-S-lambda with the contour fixed).
     """
     from threadpoolctl import threadpool_limits
 
     scheme, faces = benchmark_faces(model, n, seed)
     methods = list(methods or METHODS)
     out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "repeat": repeat,
-                 "methods": {}}
+                 "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None, "methods": {}}
     with threadpool_limits(limits=1):
         for name in methods:
-            fitter = Fitter(model, scheme, method=name)  # the setup, precomputed once per method
-            fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
-            cpu, wall, mses, flips = [], [], [], []
-            for f in faces:
-                c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
-                cpu.append(c)
-                wall.append(w)
-                mses.append(r.mse_px2)
-                flips.append(r.e_flip)
-            cpu_med, cpu_p90 = median_p90(cpu)
-            wall_med, wall_p90 = median_p90(wall)
-            out["methods"][name] = {
-                "cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90,
-                "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
-                "ms_median": cpu_med, "ms_p90": cpu_p90,
-                "mse_px2_mean": float(np.mean(mses)),
-                "e_flip_mean": float(np.mean(flips)),
-            }
+            out["methods"][name] = _timed_fits(Fitter(model, scheme, method=name), faces, repeat)
             if progress is not None:
                 progress(name)
+        if PROPOSED in out["methods"]:
+            out["proposed_fixed_contour"] = _timed_fits(Fitter(model, scheme, method=PROPOSED, contour="fixed"),
+                                                        faces, repeat)
     if PROPOSED in out["methods"]:
         out["proposed_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
         out["proposed_wall_ms_median"] = out["methods"][PROPOSED]["wall_ms_median"]
+        out["proposed_fixed_contour_ms_median"] = out["proposed_fixed_contour"]["cpu_ms_median"]
     if REFERENCE in out["methods"]:
         out["reference_ms_median"] = out["methods"][REFERENCE]["cpu_ms_median"]
-    out["fit_many_faces_per_s"] = _fit_many_faces_per_s(model, scheme, faces, jobs) if jobs else {}
+    many = fit_many_throughput(model, scheme, faces, jobs, fit_many_faces) if jobs else None
+    out["fit_many_faces_per_s"] = many["faces_per_s"] if many else {}
+    out["fit_many_startup_s"] = many["startup_s"] if many else {}
+    out["fit_many_cpu_ms_per_face"] = many["cpu_ms_per_face"] if many else {}
+    out["fit_many_faces"] = many["faces"] if many else 0
     eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
-    out["eos_ms_median"] = eos["eos_ms_median"] if eos else None
-    out["eos_no_contour_ms_median"] = eos["eos_no_contour_ms_median"] if eos else None
+    for key in _EOS_KEYS:
+        out[key] = eos[key] if eos else None
     out["eos_faces"] = eos["faces"] if eos else 0
+    out["eos_ratio"] = _ratio(out["eos_ms_median"], out.get("proposed_ms_median"))
+    out["eos_no_contour_ratio"] = _ratio(out["eos_no_contour_ms_median"], out.get("proposed_fixed_contour_ms_median"))
     return out
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    """``a / b``, or None when either is missing (or ``b`` is not positive)."""
+    return a / b if a is not None and b is not None and b > 0 else None
 
 
 def _eos_setup(eos_dir: Path):
@@ -233,9 +287,9 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
     Returns
     -------
     dict or None
-        None when eos-py is not installed or a model file is missing; else ``{"eos_ms_median",
-        "eos_no_contour_ms_median", "eos_wall_ms_median", "eos_no_contour_wall_ms_median", "faces"}``
-        (CPU medians over faces unless named wall).
+        None when eos-py is not installed or a model file is missing; else ``faces`` and the median
+        and p90 over faces, ``{name}_ms_median`` and ``{name}_ms_p90``, of ``eos``, ``eos_wall``,
+        ``eos_no_contour``, ``eos_no_contour_wall`` (CPU time unless named wall).
     """
     setup = _eos_setup(eos_dir)
     if setup is None or not faces:
@@ -244,20 +298,26 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
     from threadpoolctl import threadpool_limits
 
     w, h = (int(v) for v in image_size)
-    cpu_c, wall_c, cpu_n, wall_n = [], [], [], []
+    times: dict[str, list] = {"eos": [], "eos_wall": [], "eos_no_contour": [], "eos_no_contour_wall": []}
     with threadpool_limits(limits=1):
         for f in faces:
             lms = _eos_landmarks(eos, np.asarray(f, dtype=float))
             c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(
                 morph, lms, mapper, w, h, edges, contour, model_contour), repeat)
-            cpu_c.append(c)
-            wall_c.append(wt)
+            times["eos"].append(c)
+            times["eos_wall"].append(wt)
             c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h), repeat)
-            cpu_n.append(c)
-            wall_n.append(wt)
-    return {"eos_ms_median": statistics.median(cpu_c), "eos_no_contour_ms_median": statistics.median(cpu_n),
-            "eos_wall_ms_median": statistics.median(wall_c), "eos_no_contour_wall_ms_median": statistics.median(wall_n),
-            "faces": len(faces)}
+            times["eos_no_contour"].append(c)
+            times["eos_no_contour_wall"].append(wt)
+    out: dict = {"faces": len(faces)}
+    for name, values in times.items():
+        out[f"{name}_ms_median"], out[f"{name}_ms_p90"] = median_p90(values)
+    return out
+
+
+#: The figures of :func:`run_eos_on_faces` that :func:`run_benchmark` reports.
+_EOS_KEYS = tuple(f"{name}_ms_{stat}" for name in ("eos", "eos_wall", "eos_no_contour", "eos_no_contour_wall")
+                  for stat in ("median", "p90"))
 
 
 def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
