@@ -146,10 +146,13 @@ def test_bench_json(model_path):
     assert res.returncode == 0, res.stderr
     d = json.loads(res.stdout)
     keys = {"proposed_ms_median", "proposed_wall_ms_median", "reference_ms_median", "fit_many_faces_per_s",
-            "eos_ms_median", "eos_no_contour_ms_median", "methods"}
+            "fit_many_startup_s", "fit_many_cpu_ms_per_face", "eos_ms_median", "eos_no_contour_ms_median",
+            "eos_ratio", "proposed_fixed_contour_ms_median", "methods"}
     assert keys <= set(d) and d["faces"] == 3 and d["repeat"] == 1
     assert d["proposed_ms_median"] > 0 and d["proposed_wall_ms_median"] > 0 and d["reference_ms_median"] > 0
     assert set(d["fit_many_faces_per_s"]) == {"1", "2"} and all(v > 0 for v in d["fit_many_faces_per_s"].values())
+    assert set(d["fit_many_startup_s"]) == {"1", "2"} and all(v > 0 for v in d["fit_many_startup_s"].values())
+    assert d["fit_many_faces"] == 1002  # the 3 faces repeated to at least 1,000 (steady state)
     assert "DLT-S-lambda" in d["methods"] and "A6-WP" in d["methods"]
     for name, m in d["methods"].items():
         assert m["ms_median"] == m["cpu_ms_median"] > 0 and m["ms_p90"] == m["cpu_ms_p90"], name
@@ -162,9 +165,10 @@ def test_bench_json(model_path):
     try:
         import eos  # noqa: F401
     except ImportError:
-        assert d["eos_ms_median"] is None and d["eos_no_contour_ms_median"] is None
+        assert d["eos_ms_median"] is None and d["eos_no_contour_ms_median"] is None and d["eos_ratio"] is None
     else:
         assert d["eos_ms_median"] > 0 and d["eos_no_contour_ms_median"] > 0
+        assert d["eos_ratio"] == d["eos_ms_median"] / d["proposed_ms_median"]
 
 
 def test_bench_text_says_when_eos_is_missing(model_path):

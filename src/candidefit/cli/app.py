@@ -187,6 +187,7 @@ def _print_bench(out: dict) -> None:
     from rich.table import Table
 
     load = out.get("load_average")
+    notes = []
     t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
                     + (f" (load {load[0]:.1f})" if load else ""))
     t.add_column("method", no_wrap=True)
@@ -194,18 +195,22 @@ def _print_bench(out: dict) -> None:
         t.add_column(col, justify="right")
     rows = list(out["methods"].items())
     if out.get("proposed_fixed_contour"):
-        rows.append(("DLT-S-lambda, contour fixed", out["proposed_fixed_contour"]))
+        rows.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
+        notes.append("DLT-S-lambda fixed: contour='fixed'")
     for name, d in rows:
         t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
                   f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
     if out["eos_ms_median"] is not None:
-        for label, key in (("eos fit_shape_and_pose", "eos"), ("eos, without its contour", "eos_no_contour")):
+        for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
             t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
                                ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
+        notes.append("eos: fit_shape_and_pose with its default contour")
         ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
-                  f"eos without its contour / DLT-S-lambda with the contour fixed {out['eos_no_contour_ratio']:.1f}x"
+                  f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"
                   if out["eos_no_contour_ratio"] else ""]
-        t.caption = "CPU medians: " + "; ".join(r for r in ratios if r)
+        if any(ratios):
+            notes.append("CPU medians: " + ", ".join(r for r in ratios if r))
+    t.caption = "; ".join(notes) or None
     Console().print(t)
     if out["fit_many_faces_per_s"]:
         rates = ", ".join(
