@@ -25,7 +25,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from typing import Any
 
-from candidefit.errors import CandidefitError
+from candidefit.errors import CandidefitError, InputError
 
 __all__ = ["WorkerPool", "map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
 
@@ -186,6 +186,8 @@ class WorkerPool:
 
     Raises
     ------
+    InputError
+        ``jobs`` is not a whole number >= 1.
     CandidefitError
         A worker died or did not start.
     """
@@ -195,9 +197,8 @@ class WorkerPool:
         import multiprocessing
         import warnings
 
-        jobs = int(jobs)
-        if jobs < 1:
-            raise ValueError(f"jobs must be >= 1, got {jobs}")
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
         self.what = what
         controller = None
         if multiprocessing.get_start_method() == "fork":  # inherited, not pickled
@@ -350,7 +351,7 @@ class WorkerPool:
             raise
 
     def close(self) -> None:
-        """Stop the workers (they finish nothing queued: no map runs here) and wait for them to exit."""
+        """Stop the workers and wait for them to exit (idle: between maps nothing is queued)."""
         ex, self._ex = self._ex, None
         if ex is not None:
             self._finalizer.detach()
