@@ -88,20 +88,22 @@ REFERENCES = ("A6-WP", "DLT")
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """One row of the study: a method, and for DLT-S-λ the prior, its weight and (for the λ_t
-    continuation) the lowest weight ``lambda_floor``."""
+    """One row of the study: a method, and for DLT-S-λ the prior, its weight, (for the λ_t
+    continuation) the lowest weight ``lambda_floor`` and the shape ridge's weight ``lambda_s``."""
 
     label: str
     method: str
     prior: str | None = None
     lambda_t: float | None = None
     lambda_floor: float | None = None
+    lambda_s: float = 0.0
 
     def options(self) -> dict:
         """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks`."""
         kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
-            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor)
+            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor,
+                      lambda_s=self.lambda_s)
         return kw
 
 

@@ -468,11 +468,14 @@ class Fitter:
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
         # the face size for the scale-invariant prior weight: every given (finite) feature point
-        lam = 0.0
+        lam = lam_s = 0.0
         if self.method.prior:
             given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
-        return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term), rho)
+            if options.lambda_s:
+                lam_s = effective_lambda(given, options.lambda_s, options.scale_invariant)
+        return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term,
+                                    lam_s), rho)
 
     def _solve(self, posed: _Posed, t_start: float) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the

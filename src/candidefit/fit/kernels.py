@@ -35,6 +35,8 @@ __all__ = [
     "block_gauss_seidel",
     "stepped_state",
     "prior_value",
+    "shape_ridge_normal_equations",
+    "shape_ridge_value",
     "edges_at",
     "vertex_columns",
     "interpolate_rows",
@@ -347,6 +349,58 @@ def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compi
                 for i in range(N):  # (H is symmetric: its row, contiguous, is the column)
                     gc[i] += H[c[j], i] * d
     return delta
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` (``FitOptions.lambda_s``; ``ρ_j = λ_s·d_j²``, zero
+    for the action parameters).
+
+    Parameters
+    ----------
+    p, ridge, target : ndarray (F,)
+        The free parameters, their ridge weights ``ρ`` and the values ``t`` they are pulled to.
+
+    Returns
+    -------
+    float
+    """
+    v = 0.0
+    for j in range(p.shape[0]):
+        if ridge[j] != 0.0:
+            d = p[j] - target[j]
+            v += ridge[j] * d * d
+    return v
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
+    """Add the shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` to the normal equations, in place: its
+    residuals ``√ρ_j·(p_j − t_j)`` give ``H_jj += ρ_j`` and ``g_j += ρ_j·(p_j − t_j)`` in the
+    parameter columns (after the ``nc`` camera columns).
+
+    Parameters
+    ----------
+    H : ndarray (nc + F, nc + F)
+    g : ndarray (nc + F,)
+    nc : int
+    p, ridge, target : ndarray (F,)
+        As :func:`shape_ridge_value`.
+
+    Returns
+    -------
+    float
+        The ridge's value at ``p``.
+    """
+    v = 0.0
+    for j in range(p.shape[0]):
+        r = ridge[j]
+        if r != 0.0:
+            d = p[j] - target[j]
+            H[nc + j, nc + j] += r
+            g[nc + j] += r * d
+            v += r * d * d
+    return v
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

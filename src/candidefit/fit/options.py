@@ -165,6 +165,11 @@ class FitOptions:
         default).
     prior_hinge_weight : float, optional
         ``β`` of ``normals-hinge`` (None: its default).
+    lambda_s : float
+        Weight of the shape ridge ``λ_s·Σ_j (d_j·s_j)²`` (``d_j`` the largest vertex
+        displacement of shape unit ``j``, so that every unit counts in model units), in
+        [0, 1e6], scaled with the face size like ``λ_t`` (``scale_invariant``); added to Eq. 10
+        by the methods with a prior. 0 (default): no ridge (see docs/estimator.md, "Which prior").
     lambda_floor : float, optional
         λ_t continuation: once the fit has converged with no folded triangle, divide the prior
         weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
@@ -199,6 +204,7 @@ class FitOptions:
     prior_angle: float | None = None
     prior_hinge_weight: float | None = None
     lambda_floor: float | None = None
+    lambda_s: float = 0.0
 
     @property
     def camera_kind(self) -> CameraKind:
@@ -260,13 +266,17 @@ class FitOptions:
             if not (0.0 <= floor <= LAMBDA_T_MAX):
                 raise InputError(f"lambda_floor must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_floor!r}",
                                  param="lambda_floor")
+        lam_s = _real_option(self.lambda_s, "lambda_s")
+        if not (0.0 <= lam_s <= LAMBDA_T_MAX):
+            raise InputError(f"lambda_s must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_s!r}",
+                             param="lambda_s")
         for name in ("camera_in_blocks", "scale_invariant"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}", param=name)
         return replace(self, method=m.name, lambda_t=lam, lambda_c=lc, focal_length=focal, principal_point=pp,
                        max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
                        camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
-                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor)
+                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor, lambda_s=lam_s)
 
 
 def _point_option(value, name: str) -> tuple[float, float]:

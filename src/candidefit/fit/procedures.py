@@ -72,6 +72,9 @@ class Problem:
         The prior weight used (:func:`candidefit.fit.fitting.effective_lambda`), 0 without prior.
     term : PriorTerm
         The prior ``g`` (``FitOptions.prior``).
+    lambda_s : float
+        The shape ridge's weight used (``FitOptions.lambda_s`` scaled like ``lambda_t``), 0
+        without prior or ridge.
     """
 
     setup: FitSetup
@@ -83,6 +86,7 @@ class Problem:
     camera0: Any
     lambda_t: float
     term: PriorTerm
+    lambda_s: float = 0.0
 
 
 @dataclass
@@ -141,7 +145,8 @@ def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps)
+    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps,
+                     lambda_s=pb.lambda_s)
     return solver, corr, dynamic
 
 

@@ -59,6 +59,10 @@ class FitSetup:
     basis_columns, free_basis_columns, outline_columns : (ndarray, ndarray)
         Keyword-only: each vertex's nonzero columns (:func:`~candidefit.fit.kernels.vertex_columns`)
         of :attr:`basis`, :attr:`free_basis` and the outline vertices' basis.
+    shape_ridge_weights : ndarray (F,)
+        Keyword-only: ``d_j²`` of each free shape parameter (``d_j`` its unit's largest vertex
+        displacement), 0 for the action parameters: the shape ridge's weights per unit of
+        ``λ_s`` (``FitOptions.lambda_s``).
     block_columns : dict
         Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
         (:func:`block_columns`) with the first ``nc`` camera columns, by ``nc`` (made on first use).
@@ -87,6 +91,7 @@ class FitSetup:
     basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     free_basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     outline_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
+    shape_ridge_weights: np.ndarray = field(kw_only=True)
     block_columns: dict = field(kw_only=True, default_factory=dict)
 
     def columns(self, nc: int) -> tuple[np.ndarray, np.ndarray]:
@@ -172,8 +177,16 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      free_triangles=tri_free,
                      prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                      basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
-                     outline_columns=vertex_columns(on_outline[5]))
+                     outline_columns=vertex_columns(on_outline[5]),
+                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks))
     return setup
+
+
+def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int) -> np.ndarray:
+    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free shape parameters, 0 for the others (the
+    weights of the shape ridge ``λ_s·Σ_j (d_j·s_j)²``)."""
+    d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
+    return np.ascontiguousarray(np.where(free < n_shape, d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,14 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr
-from candidefit.fit.kernels import block_gauss_seidel, interpolate_rows, normal_equations, stepped_state
+from candidefit.fit.kernels import (
+    block_gauss_seidel,
+    interpolate_rows,
+    normal_equations,
+    shape_ridge_normal_equations,
+    shape_ridge_value,
+    stepped_state,
+)
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import block_columns
 from candidefit.geometry.gauss_newton import damped_step
@@ -44,10 +51,14 @@ class _Solver:
     latest values (block Gauss–Seidel: ``g`` is updated after every block). The resulting step
     is accepted only if the true, non-linear cost decreases; otherwise the damping ``μ`` grows
     tenfold and the sweep is repeated (Levenberg–Marquardt).
+
+    With ``lambda_s > 0`` (and a method with a prior) Eq. 10 gets the shape ridge
+    ``λ_s·Σ_j d_j²·s_j²`` (``FitOptions.lambda_s``; the compiled
+    :func:`candidefit.fit.kernels.shape_ridge_normal_equations` adds it to ``H`` and ``g``).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, sweeps: int = 1):
+                 prior: PriorTerm | None = None, *, sweeps: int = 1, lambda_s: float = 0.0):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = np.ascontiguousarray(f, dtype=float)
@@ -62,6 +73,11 @@ class _Solver:
         w, w_h, cos0 = self.term.weights
         #: the prior's arguments of the kernels: the triangles' sparsity and the term
         self._prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, w, w_h, cos0)
+        #: the shape ridge's weights ρ_j = λ_s·d_j² per free parameter and the values it pulls to
+        #: (None: no ridge)
+        self.ridge = None
+        if lambda_s and setup.method.prior:
+            self.ridge = (float(lambda_s) * setup.shape_ridge_weights, np.zeros(setup.free.size))
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -76,6 +92,11 @@ class _Solver:
         self.refresh_rows(np.arange(n))
         self.e1, self.e2 = self.setup.prior.edges(self.p)
         self.g_value = self.term.value(self.e1, self.e2) if self.lam else 0.0
+        self.r_value = self.ridge_value(self.p[self.setup.free])
+
+    def ridge_value(self, p_free: np.ndarray) -> float:
+        """The shape ridge ``Σ_j ρ_j·s_j²`` at the free parameters ``p_free`` (0 without ridge)."""
+        return shape_ridge_value(p_free, *self.ridge) if self.ridge is not None else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
         """Put the solver back at a saved state: camera, parameters and correspondences (copied
@@ -122,8 +143,8 @@ class _Solver:
         return self.term.value(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
 
     def cost(self) -> float:
-        """Eq. 10 at the current state."""
-        c = self.landmark_cost()
+        """Eq. 10 at the current state (with the shape ridge, if any)."""
+        c = self.landmark_cost() + self.r_value
         return c + self.lam * self.g_value if self.lam else c
 
     # linearisation ---------------------------------------------------------------------------
@@ -132,6 +153,8 @@ class _Solver:
         nc = self.camera.n_params if with_camera else 0
         H, g, c = normal_equations(x, Jx, Jc, self.B_free, self.f, nc, self.lam, self.e1, self.e2,
                                    *self._prior_args)
+        if self.ridge is not None:
+            c += shape_ridge_normal_equations(H, g, nc, self.p[self.setup.free], *self.ridge)
         if cost is None:
             cost = c + self.lam * self.g_value if self.lam else c  # the prior over all triangles
         return H, g, cost
@@ -149,6 +172,7 @@ class _Solver:
         setup = self.setup
         cols = setup.columns(nc) if blocks is setup.block_local else block_columns(blocks, nc)
         lam = self.lam
+        p_free = self.p[setup.free]
 
         def trial(delta: np.ndarray):
             dp = delta[nc:]
@@ -158,12 +182,13 @@ class _Solver:
                 return None
             X_new, e1n, e2n, g_new = stepped_state(self.X, self.B_free, dp, self.e1, self.e2, *self._prior_args,
                                                    bool(lam))
-            c_new = self.landmark_cost(cam_new, X_new)
+            r_new = self.ridge_value(p_free + dp)
+            c_new = self.landmark_cost(cam_new, X_new) + r_new
             if lam:
                 c_new += lam * g_new
             if not (np.isfinite(c_new) and c_new <= cost):
                 return None
-            return c_new, cam_new, X_new, dp, e1n, e2n, g_new
+            return c_new, cam_new, X_new, dp, e1n, e2n, g_new, r_new
 
         flat, ptr = cols
         sweeps = self.sweeps
@@ -174,7 +199,7 @@ class _Solver:
         state, self.mu, _ = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
         if state is None:
             return False
-        self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value = state
+        self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value, self.r_value = state
         self.p[setup.free] += dp
         return True
 
