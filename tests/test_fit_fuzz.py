@@ -47,6 +47,7 @@ OPTIONS = {
     "prior": (st.sampled_from(sorted(PRIORS)), st.sampled_from(["smooth", 1])),
     "prior_angle": (st.one_of(st.none(), st.floats(1.0, 90.0)), st.sampled_from(BAD_NUMBERS + [0.0, 120.0])),
     "lambda_floor": (st.one_of(st.none(), st.floats(0.0, 10.0)), st.sampled_from(BAD_NUMBERS)),
+    "lambda_s": (st.floats(0.0, 1e4), st.sampled_from(BAD_NUMBERS + [-1.0])),
     "unknown_option": (st.nothing(), st.just(1)),
 }
 BAD_SIZES = [(0, 10), (np.nan, 5), "big", (640,), (1.5, 2.0)]

@@ -330,7 +330,9 @@ _REFERENCE_ANIMATION = np.array([
 def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
-    r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE)
+    # the paper's prior (Eq. 9, λ_t = 10, no shape ridge): the default before the shape ridge
+    r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE,
+                      prior="normals", lambda_t=10.0, lambda_s=0.0)
     assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.e_flip == 0
     assert np.allclose(r.shape, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
     assert np.allclose(r.animation, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)

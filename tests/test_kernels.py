@@ -400,3 +400,39 @@ def test_a_signal_during_fits_surfaces_only_as_the_interrupt():
     finally:
         signal.signal(signal.SIGALRM, previous)
     assert caught and set(caught) == {Interrupted}
+
+
+def test_shape_ridge_normal_equations_match_the_dense_reference_and_finite_differences(model, fitter):
+    """The shape ridge ``Σ_j ρ_j (p_j − t_j)²`` (FitOptions.lambda_s): its compiled normal
+    equations add exactly JᵀJ and Jᵀr of the residuals ``√ρ_j (p_j − t_j)`` (a diagonal Jacobian,
+    zero in the action columns) to H and g, its value is ‖r‖², and ``2g`` is the central
+    difference of that value; the weights are the squared largest displacements of the shape units."""
+    from candidefit.evaluation.synthetic import max_displacement
+
+    setup, p = _state(fitter, 5)
+    free, ks = setup.free, model.n_shape_units
+    d2 = max_displacement(model.S, model.n_vertices) ** 2
+    w = setup.shape_ridge_weights
+    np.testing.assert_array_equal(w[free >= ks], 0.0)
+    np.testing.assert_allclose(w[free < ks], d2[free[free < ks]], rtol=1e-14)
+    assert np.count_nonzero(w) == np.count_nonzero(free < ks) == 13
+    lam_s, nc = 700.0, 12
+    ridge = lam_s * w
+    rng = np.random.default_rng(1)
+    pf, target = p[free], np.where(w > 0, rng.normal(0, 0.2, free.size), 0.0)
+    N = nc + free.size
+    A = rng.normal(size=(N, N))
+    H0, g0 = A @ A.T, rng.normal(size=N)
+    H, g = H0.copy(), g0.copy()
+    v = K.shape_ridge_normal_equations(H, g, nc, pf, ridge, target)
+    r = np.sqrt(ridge) * (pf - target)
+    J = np.diag(np.sqrt(ridge))
+    np.testing.assert_allclose(H[nc:, nc:] - H0[nc:, nc:], J.T @ J, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(g[nc:] - g0[nc:], J.T @ r, rtol=0, atol=1e-12)
+    assert np.array_equal(H[:nc], H0[:nc]) and np.array_equal(g[:nc], g0[:nc])
+    assert v == pytest.approx(float(r @ r), rel=1e-12) and v > 0
+    assert K.shape_ridge_value(pf, ridge, target) == pytest.approx(v, rel=1e-14)
+    h = 1e-6
+    fd = np.array([(K.shape_ridge_value(pf + h * e, ridge, target) - K.shape_ridge_value(pf - h * e, ridge, target))
+                   / (2 * h) for e in np.eye(free.size)])
+    np.testing.assert_allclose(fd, 2.0 * (g[nc:] - g0[nc:]), rtol=1e-6, atol=1e-6)

@@ -187,3 +187,42 @@ def test_bad_prior_options_refused(model, noisy_faces, field, value):
     scheme, faces = noisy_faces
     with pytest.raises(InputError, match=field.replace("_", "[-_]") if field != "prior_hinge_weight" else field):
         fit_landmarks(faces[0].landmarks, scheme, model, **{field: value})
+
+
+def test_shape_ridge_shrinks_the_shape_and_is_part_of_the_cost(model, noisy_faces):
+    """FitOptions.lambda_s: a larger ridge weight gives a smaller ``Σ_j (d_j s_j)²`` and a larger
+    landmark error, the cost never increases and ends at landmarks + λ_t·g + λ_s·Σ(d_j s_j)² of the
+    returned fit; a method without prior ignores it (the same fit, bit for bit)."""
+    from candidefit.evaluation.synthetic import max_displacement
+    from candidefit.fit.fitting import effective_lambda, fit_landmarks
+
+    scheme, faces = noisy_faces
+    d = max_displacement(model.S, model.n_vertices)
+    for f in faces[:2]:
+        kw = dict(image_size=f.image_size, contour="fixed", prior="normals", lambda_t=10.0)
+        fits = [fit_landmarks(f.landmarks, scheme, model, lambda_s=ls, **kw) for ls in (0.0, 1e3, 1e4, 1e5)]
+        size = [float(np.sum((r.shape * d) ** 2)) for r in fits]
+        assert size[0] > size[1] > size[2] > size[3] and size[3] < 0.2 * size[0]
+        assert fits[3].mse_px2 > fits[0].mse_px2
+        for ls, r in zip((0.0, 1e3, 1e4, 1e5), fits, strict=True):
+            h = np.array(r.diagnostics.cost_history)
+            assert np.all(np.diff(h) <= 1e-9 * h[:-1])
+            pts = f.landmarks[scheme.point_indices]
+            lam_s = effective_lambda(pts, ls)
+            want = (r.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
+                    + lam_s * float(np.sum((r.shape * d) ** 2)))
+            assert h[-1] == pytest.approx(want, rel=1e-9) or min(h) == pytest.approx(want, rel=1e-9)
+        plain = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S")
+        ridged = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S", lambda_s=1e5)
+        assert np.array_equal(plain.shape, ridged.shape) and plain.mse_px2 == ridged.mse_px2
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), 2e6, "1", True])
+def test_bad_lambda_s_refused(model, noisy_faces, value):
+    from candidefit.errors import InputError
+    from candidefit.fit.fitting import fit_landmarks
+
+    scheme, faces = noisy_faces
+    with pytest.raises(InputError, match="lambda_s") as e:
+        fit_landmarks(faces[0].landmarks, scheme, model, lambda_s=value)
+    assert e.value.param == "lambda_s"

@@ -64,6 +64,7 @@ __all__ = [
     "StudyConfig",
     "PRIOR_SWEEPS",
     "CONTINUATIONS",
+    "SHAPE_RIDGE",
     "REFERENCES",
     "study_configs",
     "identity_spread",
@@ -82,6 +83,13 @@ PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
 }
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
+#: The shape ridge (FitOptions.lambda_s) with the default prior: (prior, λ_t, β, λ_s); the
+#: default's own row is the one with λ_s = LAMBDA_S_DEFAULT.
+SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
+    ("normals-hinge", 4.5, 10.0, 0.0), ("normals-hinge", 4.5, 10.0, 500.0),
+    ("normals-hinge", 4.5, 10.0, 1500.0), ("normals-hinge", 4.5, 10.0, 3000.0),
+    ("normals", 5.0, None, 1000.0),
+)
 #: The reference methods, without a prior.
 REFERENCES = ("A6-WP", "DLT")
 
@@ -89,7 +97,8 @@ REFERENCES = ("A6-WP", "DLT")
 @dataclass(frozen=True)
 class StudyConfig:
     """One row of the study: a method, and for DLT-S-λ the prior, its weight, (for the λ_t
-    continuation) the lowest weight ``lambda_floor`` and the shape ridge's weight ``lambda_s``."""
+    continuation) the lowest weight ``lambda_floor``, the shape ridge's weight ``lambda_s`` and
+    the hinge weight ``β`` of ``normals-hinge``."""
 
     label: str
     method: str
@@ -97,23 +106,29 @@ class StudyConfig:
     lambda_t: float | None = None
     lambda_floor: float | None = None
     lambda_s: float = 0.0
+    prior_hinge_weight: float | None = None
 
     def options(self) -> dict:
-        """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks`."""
+        """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks` (every prior option
+        given, so that a row does not depend on FitOptions' defaults; ``prior_hinge_weight``
+        None: the prior's own ``β``)."""
         kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
             kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor,
-                      lambda_s=self.lambda_s)
+                      lambda_s=self.lambda_s, prior_hinge_weight=self.prior_hinge_weight)
         return kw
 
 
 def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[StudyConfig]:
-    """The references, every prior over its λ_t sweep, then the continuations."""
+    """The references, every prior over its λ_t sweep, the continuations, then the shape ridge."""
     chosen: Mapping[str, Sequence[float]] = PRIOR_SWEEPS if sweeps is None else sweeps
     out = [StudyConfig(m, m) for m in REFERENCES]
     for prior, lams in chosen.items():
         out += [StudyConfig(f"{prior} λ_t={lt:g}", "DLT-S-lambda", prior, float(lt)) for lt in lams]
     out += [StudyConfig(f"{prior} λ_t={lt:g}→{lf:g}", "DLT-S-lambda", prior, lt, lf) for prior, lt, lf in CONTINUATIONS]
+    out += [StudyConfig(f"{prior} λ_t={lt:g}" + (f" β={b:g}" if prior == "normals-hinge" else "") + f" λ_s={ls:g}",
+                        "DLT-S-lambda", prior, lt, lambda_s=ls, prior_hinge_weight=b)
+            for prior, lt, b, ls in SHAPE_RIDGE]
     return out
 
 
@@ -312,6 +327,12 @@ def study_table(study: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _special(row: dict) -> bool:
+    """A row off a prior's plain λ_t sweep: a continuation, a shape ridge or a set hinge weight."""
+    return (row["lambda_floor"] is not None or bool(row.get("lambda_s"))
+            or row.get("prior_hinge_weight") is not None)
+
+
 def _plot(study: dict, path: Path) -> None:
     import matplotlib
 
@@ -326,11 +347,18 @@ def _plot(study: dict, path: Path) -> None:
               ("identity_spread", "identity spread (lower: more consistent)", 1.0))
     for ax, (key, label, _) in zip(axes, panels, strict=True):
         for prior in priors:
-            pts = [r for r in rows if r["prior"] == prior and r["lambda_floor"] is None]
+            pts = [r for r in rows if r["prior"] == prior and not _special(r)]
             ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)
             for r in pts:
                 ax.annotate(f"{r['lambda_t']:g}", (r["frontal_mse"], r[key]), fontsize=7,
                             textcoords="offset points", xytext=(3, 3))
+        ridge = [r for r in rows if _special(r) and r["lambda_floor"] is None]
+        if ridge:
+            ax.plot([r["frontal_mse"] for r in ridge], [r[key] for r in ridge], "D--", color="k", mfc="none",
+                    label="shape ridge (labels: λ_s)")
+            for r in ridge:
+                ax.annotate(f"{r['lambda_s']:g}", (r["frontal_mse"], r[key]), fontsize=7,
+                            textcoords="offset points", xytext=(3, -9))
         for r in rows:
             if r["lambda_floor"] is not None:
                 ax.plot([r["frontal_mse"]], [r[key]], "ks", ms=6, mfc="none")

@@ -48,7 +48,11 @@ ActionUnits = Literal["estimable", "a6"]
 CAMERA_KINDS: tuple[str, ...] = get_args(CameraKind)
 CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
 CORRELATIONS: tuple[str, ...] = get_args(Correlation)
-LAMBDA_T_DEFAULT = 10.0
+LAMBDA_T_DEFAULT = 4.5
+#: The default shape ridge weight λ_s and hinge weight β of the default prior ``normals-hinge``
+#: (docs/estimator.md, "Which prior").
+LAMBDA_S_DEFAULT = 1500.0
+PRIOR_HINGE_WEIGHT_DEFAULT = 10.0
 #: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
 #: float64 can resolve (the paper used 0.1 to 100).
 LAMBDA_T_MAX = 1e6
@@ -200,11 +204,11 @@ class FitOptions:
     camera_in_blocks: bool = True
     sweeps: int = 1
     scale_invariant: bool = True
-    prior: str = "normals"
+    prior: str = "normals-hinge"
     prior_angle: float | None = None
-    prior_hinge_weight: float | None = None
+    prior_hinge_weight: float | None = PRIOR_HINGE_WEIGHT_DEFAULT
     lambda_floor: float | None = None
-    lambda_s: float = 0.0
+    lambda_s: float = LAMBDA_S_DEFAULT
 
     @property
     def camera_kind(self) -> CameraKind:
