@@ -135,8 +135,9 @@ class FitOptions:
         Override the method's camera: ``projective``, ``pinhole`` (calibrated; its pose is the
         head pose) or ``weak``.
     lambda_t : float
-        Weight of the prior (the paper found 10 best of 0.1, 1, 10, 100), in [0, 1e6]. Only
-        used by methods with a prior.
+        Weight of the prior, in [0, 1e6] (default 4.5 with the default prior; the paper found
+        10 best of 0.1, 1, 10, 100 for its Eq. 9, ``prior="normals"``). Only used by methods
+        with a prior.
     lambda_c : float
         Correlation threshold of the subsets, in (0, 1].
     correlation : {'restricted', 'full'}
@@ -163,12 +164,12 @@ class FitOptions:
         :data:`candidefit.fit.prior.PRIORS`): ``normals`` is the paper's Eq. 9,
         ``area-normals`` Eq. 9 weighted by the neutral triangle areas, ``turn-hinge`` a
         penalty only on normals turned past ``prior_angle``, ``normals-hinge`` Eq. 9 plus that
-        penalty weighted by ``prior_hinge_weight`` (see docs/estimator.md).
+        penalty weighted by ``prior_hinge_weight`` (the default, see docs/estimator.md).
     prior_angle : float, optional
         The free turn ``θ₀`` (degrees, in (0, 90]) of the hinge priors (None: the prior's
         default).
     prior_hinge_weight : float, optional
-        ``β`` of ``normals-hinge`` (None: its default).
+        ``β`` of ``normals-hinge`` (default 10; None: the prior's own, 100).
     lambda_s : float
         Weight of the shape ridge ``λ_s·Σ_j (d_j·s_j)²`` (``d_j`` the largest vertex
         displacement of shape unit ``j``, so that every unit counts in model units), in
