@@ -147,7 +147,7 @@ def test_fit_landmarks_with_image_writes_overlay(shared_dir, tmp_path):
 def test_fit_landmarks_with_the_normals_hinge_prior(shared_dir):
     pts = shared_dir / "images" / "einstein.pts"
     base = ["fit", "--landmarks", pts, "--image-size", 640, 480, "--lambda", 3, "--json"]
-    hinge, paper = Run(base + ["--prior", "normals-hinge"]), Run(base)
+    hinge, paper = Run(base + ["--prior", "normals-hinge"]), Run(base + ["--prior", "normals"])
     assert hinge.code == 0 and paper.code == 0, hinge.stderr + paper.stderr
     h, p = json.loads(hinge.stdout)["faces"][0], json.loads(paper.stdout)["faces"][0]
     assert h["e_flip"] == 0 and h["lambda_t"] == 3

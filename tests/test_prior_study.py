@@ -38,14 +38,11 @@ def test_study_configs_cover_every_prior_and_the_references():
     assert {c.prior for c in configs if c.prior} == set(PRIORS)
     assert [c.method for c in configs[:2]] == ["A6-WP", "DLT"]
     assert any(c.lambda_floor is not None for c in configs)
-    # the shape ridge's rows include the default fit, every option as FitOptions' defaults
-    from candidefit.fit.options import FitOptions
+    # the shape ridge's rows include SHAPE_RIDGE_SETTING, every prior option given
+    from candidefit.fit.options import SHAPE_RIDGE_SETTING
 
-    d = FitOptions()
-    default = [c for c in configs if c.options() == {"method": d.method, "prior": d.prior, "lambda_t": d.lambda_t,
-                                                     "lambda_floor": None, "lambda_s": d.lambda_s,
-                                                     "prior_hinge_weight": d.prior_hinge_weight}]
-    assert len(default) == 1 and default[0].lambda_s > 0
+    want = {"method": "DLT-S-lambda", "lambda_floor": None, **SHAPE_RIDGE_SETTING}
+    assert [c.options() for c in configs].count(want) == 1 and SHAPE_RIDGE_SETTING["lambda_s"] > 0
 
 
 def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):

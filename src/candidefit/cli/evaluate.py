@@ -116,8 +116,7 @@ def evaluate(
         "ibug68", "--landmarks",
         help="Landmark scheme: ibug68 or all (--data muct: muct68).",
     ),
-    lambda_t: float = typer.Option(4.5, "--lambda",  # = candidefit.fit.options.LAMBDA_T_DEFAULT (not imported: startup)
-                                   help="Prior weight λ_t of the variants with a prior."),
+    lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
     lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs)."),
     output: Path | None = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here."),

@@ -69,7 +69,7 @@ from candidefit.evaluation.synthetic import (
 )
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.options import LAMBDA_T_DEFAULT, FitOptions, get_method
+from candidefit.fit.options import FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT
@@ -187,7 +187,7 @@ class EvaluationConfig:
     seed: int = 0
     noise_px: float = 1.0
     landmarks: str = "ibug68"
-    lambda_t: float = LAMBDA_T_DEFAULT
+    lambda_t: float = 10.0
     lambda_c: float = LAMBDA_C_DEFAULT
     variants: tuple[str, ...] = VARIANTS
     jobs: int = 1

@@ -28,6 +28,7 @@ __all__ = [
     "CAMERA_KINDS",
     "CONTOUR_MODES",
     "FitOptions",
+    "SHAPE_RIDGE_SETTING",
     "merge_options",
 ]
 
@@ -48,11 +49,13 @@ ActionUnits = Literal["estimable", "a6"]
 CAMERA_KINDS: tuple[str, ...] = get_args(CameraKind)
 CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
 CORRELATIONS: tuple[str, ...] = get_args(Correlation)
-LAMBDA_T_DEFAULT = 4.5
-#: The default shape ridge weight λ_s and hinge weight β of the default prior ``normals-hinge``
-#: (docs/estimator.md, "Which prior").
-LAMBDA_S_DEFAULT = 1500.0
-PRIOR_HINGE_WEIGHT_DEFAULT = 10.0
+LAMBDA_T_DEFAULT = 10.0
+#: The shape-ridge setting that meets issue 9's MUCT targets (frontal MSE ≤ 2× DLT's, identity
+#: consistency above A6-WP's and DLT's; docs/estimator.md, "Which prior"), not the default: it
+#: folds fits that the paper's prior keeps unfolded (a MediaPipe-478 photo) and makes tracked
+#: poses less steady. ``fit_landmarks(..., **SHAPE_RIDGE_SETTING)``.
+SHAPE_RIDGE_SETTING: dict = {"prior": "normals-hinge", "prior_hinge_weight": 10.0, "lambda_t": 4.5,
+                             "lambda_s": 1500.0}
 #: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
 #: float64 can resolve (the paper used 0.1 to 100).
 LAMBDA_T_MAX = 1e6
@@ -135,9 +138,8 @@ class FitOptions:
         Override the method's camera: ``projective``, ``pinhole`` (calibrated; its pose is the
         head pose) or ``weak``.
     lambda_t : float
-        Weight of the prior, in [0, 1e6] (default 4.5 with the default prior; the paper found
-        10 best of 0.1, 1, 10, 100 for its Eq. 9, ``prior="normals"``). Only used by methods
-        with a prior.
+        Weight of the prior (the paper found 10 best of 0.1, 1, 10, 100), in [0, 1e6]. Only
+        used by methods with a prior.
     lambda_c : float
         Correlation threshold of the subsets, in (0, 1].
     correlation : {'restricted', 'full'}
@@ -164,17 +166,18 @@ class FitOptions:
         :data:`candidefit.fit.prior.PRIORS`): ``normals`` is the paper's Eq. 9,
         ``area-normals`` Eq. 9 weighted by the neutral triangle areas, ``turn-hinge`` a
         penalty only on normals turned past ``prior_angle``, ``normals-hinge`` Eq. 9 plus that
-        penalty weighted by ``prior_hinge_weight`` (the default, see docs/estimator.md).
+        penalty weighted by ``prior_hinge_weight`` (see docs/estimator.md).
     prior_angle : float, optional
         The free turn ``θ₀`` (degrees, in (0, 90]) of the hinge priors (None: the prior's
         default).
     prior_hinge_weight : float, optional
-        ``β`` of ``normals-hinge`` (default 10; None: the prior's own, 100).
+        ``β`` of ``normals-hinge`` (None: its default, 100).
     lambda_s : float
         Weight of the shape ridge ``λ_s·Σ_j (d_j·s_j)²`` (``d_j`` the largest vertex
         displacement of shape unit ``j``, so that every unit counts in model units), in
         [0, 1e6], scaled with the face size like ``λ_t`` (``scale_invariant``); added to Eq. 10
-        by the methods with a prior. 0 (default): no ridge (see docs/estimator.md, "Which prior").
+        by the methods with a prior. 0 (default): no ridge. :data:`SHAPE_RIDGE_SETTING` is the
+        setting measured for it (docs/estimator.md, "Which prior").
     lambda_floor : float, optional
         λ_t continuation: once the fit has converged with no folded triangle, divide the prior
         weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
@@ -205,11 +208,11 @@ class FitOptions:
     camera_in_blocks: bool = True
     sweeps: int = 1
     scale_invariant: bool = True
-    prior: str = "normals-hinge"
+    prior: str = "normals"
     prior_angle: float | None = None
-    prior_hinge_weight: float | None = PRIOR_HINGE_WEIGHT_DEFAULT
+    prior_hinge_weight: float | None = None
     lambda_floor: float | None = None
-    lambda_s: float = LAMBDA_S_DEFAULT
+    lambda_s: float = 0.0
 
     @property
     def camera_kind(self) -> CameraKind:
