@@ -83,8 +83,8 @@ PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
 }
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
-#: The shape ridge (FitOptions.lambda_s) with the default prior: (prior, λ_t, β, λ_s); the
-#: default's own row is the one with λ_s = LAMBDA_S_DEFAULT.
+#: The shape ridge (FitOptions.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
+#: candidefit.fit.options.SHAPE_RIDGE_SETTING.
 SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
     ("normals-hinge", 4.5, 10.0, 0.0), ("normals-hinge", 4.5, 10.0, 500.0),
     ("normals-hinge", 4.5, 10.0, 1500.0), ("normals-hinge", 4.5, 10.0, 3000.0),
