@@ -445,7 +445,7 @@ class SyntheticGenerator:
                 zip(rngs, meshes, poses, strict=True)):
             camera = cams.PinholeCamera.for_image(rvecs[k], [off[0], off[1], dist], cfg.focal_length, w, h)
             clean = np.full((scheme.n_points, 2), np.nan)
-            clean[scheme.point_indices] = camera.project(v[scheme.vertex_indices])
+            clean[scheme.point_indices] = camera.project(scheme.pair_points(v))
             if self._contour is not None:
                 clean = self._silhouette_jaw(*self._contour, camera, np.concatenate([s, a]), v, clean)
             pattern = np.zeros((scheme.n_points, 2))

@@ -136,8 +136,7 @@ def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
     """The solver at the start: correspondences at the scheme's vertices (the dynamic contour
     matched to the start camera), the start camera."""
     setup, f = pb.setup, pb.f
-    n = setup.point_indices.size
-    corr = _Corr(setup.vertex_indices.copy(), setup.vertex_indices.copy(), np.zeros(n))
+    corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
     p = pb.p0.copy()
     camera = pb.camera0
     if camera is None:
@@ -259,8 +258,10 @@ def linear(pb: Problem) -> FitState:
     setup, f = pb.setup, pb.f
     vi = setup.vertex_indices
     ks = setup.n_shape
-    V = setup.model.vertices[vi]  # (n, 3)
-    B = setup.basis[vi]  # (n, 3, K)
+    corr = _Corr(vi.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
+    t = setup.edge_t[:, None]
+    V = (1.0 - t) * setup.model.vertices[vi] + t * setup.model.vertices[setup.edge_vertices]  # (n, 3)
+    B = (1.0 - t[:, :, None]) * setup.basis[vi] + t[:, :, None] * setup.basis[setup.edge_vertices]  # (n, 3, K)
     # normalise the image points to the model's frame: y up, centred, same RMS spread
     g = np.array([1.0, -1.0])
     fc = f.mean(axis=0)
@@ -283,7 +284,6 @@ def linear(pb: Problem) -> FitState:
         gl, p[U] = sol[:7], sol[7:]
         pred = V[:, :2] + G @ gl + B[:, :2, :] @ p
         history.append(float(np.sum(((pred - Vc) / scale * g + fc - f) ** 2)))
-    corr = _Corr(vi.copy(), vi.copy(), np.zeros(vi.size))
     X = corr.points_and_basis(setup, p)[0]
     # the linear model's own camera (rotation exp(ω), scale, translation) starts the refinement
     omega = gl[:3]

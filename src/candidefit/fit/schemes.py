@@ -73,6 +73,11 @@ class LandmarkScheme:
         silhouette with head pose and so match their vertex only approximately.
     point_names : tuple of str, optional
         A name for every one of the ``n_points`` points.
+    edge_vertices : ndarray of int, shape (P,)
+        For a pair on a mesh segment, the second vertex ``v_b``; the pair's own vertex otherwise.
+    edge_t : ndarray of float, shape (P,)
+        Where on the segment the point is: its model point is
+        ``(1 − t)·v[vertex_indices] + t·v[edge_vertices]`` (0 for a pair at its vertex).
     """
 
     name: str
@@ -81,9 +86,12 @@ class LandmarkScheme:
     vertex_indices: np.ndarray
     contour: np.ndarray
     point_names: tuple[str, ...] | None
+    edge_vertices: np.ndarray
+    edge_t: np.ndarray
 
     def __init__(self, name: str, n_points: int, point_indices: ArrayLike, vertex_indices: ArrayLike,
-                 contour: ArrayLike | None = None, point_names: Iterable[str] | None = None) -> None:
+                 contour: ArrayLike | None = None, point_names: Iterable[str] | None = None,
+                 edge_vertices: ArrayLike | None = None, edge_t: ArrayLike | None = None) -> None:
         """Check and store the pairs (as read-only arrays).
 
         Parameters
@@ -99,12 +107,17 @@ class LandmarkScheme:
             :attr:`contour`; default: no contour point.
         point_names : iterable of str, optional
             :attr:`point_names`, ``n_points`` of them.
+        edge_vertices, edge_t : array_like, shape (P,), optional
+            :attr:`edge_vertices` (non-negative) and :attr:`edge_t` (in ``[0, 1]``), both or
+            neither; default: every pair at its vertex. A contour pair must be at its vertex
+            (the dynamic contour moves it along the outline).
 
         Raises
         ------
         ValueError
             Naming the scheme: lengths differ, ``n_points`` not positive, a point index out of
-            range or listed twice, a negative vertex index, or a wrong number of point names.
+            range or listed twice, a negative vertex index, a wrong number of point names, or
+            an edge weight outside ``[0, 1]`` or on a contour pair.
         """
         p = np.array(point_indices, dtype=np.int64).reshape(-1)
         v = np.array(vertex_indices, dtype=np.int64).reshape(-1)
@@ -127,7 +140,22 @@ class LandmarkScheme:
             names = tuple(str(x) for x in point_names)
             if len(names) != n:
                 raise ValueError(f"scheme {name!r}: {len(names)} point names for {n} points")
-        for arr in (p, v, c):
+        if (edge_vertices is None) != (edge_t is None):
+            raise ValueError(f"scheme {name!r}: give edge_vertices and edge_t together")
+        v2 = v.copy() if edge_vertices is None else np.array(edge_vertices, dtype=np.int64).reshape(-1)
+        t = np.zeros(p.shape) if edge_t is None else np.array(edge_t, dtype=np.float64).reshape(-1)
+        if not (v2.shape == t.shape == p.shape):
+            raise ValueError(f"scheme {name!r}: edge_vertices and edge_t must have one entry per pair "
+                             f"({p.size}), got {v2.size} and {t.size}")
+        if v2.size and v2.min() < 0:
+            raise ValueError(f"scheme {name!r}: negative edge vertex index")
+        if not np.all((t >= 0.0) & (t <= 1.0)):
+            raise ValueError(f"scheme {name!r}: edge_t must be in [0, 1]")
+        if np.any(c & (t != 0.0)):
+            raise ValueError(f"scheme {name!r}: a contour pair must sit at its vertex (edge_t 0)")
+        t = np.where(v2 == v, 0.0, t)
+        v2 = np.where(t == 0.0, v, v2)
+        for arr in (p, v, c, v2, t):
             arr.setflags(write=False)
         object.__setattr__(self, "name", name)
         object.__setattr__(self, "n_points", n)
@@ -135,6 +163,47 @@ class LandmarkScheme:
         object.__setattr__(self, "vertex_indices", v)
         object.__setattr__(self, "contour", c)
         object.__setattr__(self, "point_names", names)
+        object.__setattr__(self, "edge_vertices", v2)
+        object.__setattr__(self, "edge_t", t)
+
+    @property
+    def has_edge_pairs(self) -> bool:
+        """Whether a pair's model point lies between two vertices (an :attr:`edge_t` above 0)."""
+        return bool(np.any(self.edge_t != 0.0))
+
+    def pair_points(self, vertices: np.ndarray) -> np.ndarray:
+        """The model point of every pair, ``(1 − t)·v_a + t·v_b``, for the mesh ``vertices``.
+
+        Parameters
+        ----------
+        vertices : ndarray, shape (N, D) or (B, N, D)
+            E.g. the deformed model ``v̂`` (Eq. 1) or its projection.
+
+        Returns
+        -------
+        ndarray, shape (P, D) or (B, P, D)
+            In pair order; ``vertices[..., vertex_indices, :]`` when every pair is at its vertex.
+        """
+        v = np.asarray(vertices, dtype=np.float64)
+        t = self.edge_t[:, None]
+        return (1.0 - t) * v[..., self.vertex_indices, :] + t * v[..., self.edge_vertices, :]
+
+    def pair_rows(self, M: np.ndarray) -> np.ndarray:
+        """``M_I`` of the pairs: the rows of a (3N x K) unit matrix (``S`` or ``A``) that move each
+        pair's model point, ``(1 − t)·M_a + t·M_b`` (3 rows per pair, x, y, z).
+
+        Parameters
+        ----------
+        M : ndarray (3N, K)
+
+        Returns
+        -------
+        ndarray (3P, K)
+        """
+        M3 = np.asarray(M, dtype=np.float64).reshape(-1, 3, np.shape(M)[1])  # (N, 3, K)
+        t = self.edge_t[:, None, None]
+        rows = (1.0 - t) * M3[self.vertex_indices] + t * M3[self.edge_vertices]
+        return rows.reshape(-1, M3.shape[2])
 
     def __len__(self) -> int:
         return int(self.point_indices.size)
@@ -174,7 +243,8 @@ class LandmarkScheme:
         """The same scheme without the face-outline (contour) pairs."""
         keep = ~self.contour
         return LandmarkScheme(f"{self.name}-nocontour", self.n_points, self.point_indices[keep],
-                              self.vertex_indices[keep], self.contour[keep], self.point_names)
+                              self.vertex_indices[keep], self.contour[keep], self.point_names,
+                              self.edge_vertices[keep], self.edge_t[keep])
 
     def restricted(self, available) -> LandmarkScheme:
         """The same scheme without the pairs whose feature point is unavailable.
@@ -202,7 +272,7 @@ class LandmarkScheme:
         if keep.all():
             return self
         return LandmarkScheme(self.name, self.n_points, self.point_indices[keep], self.vertex_indices[keep],
-                              self.contour[keep], self.point_names)
+                              self.contour[keep], self.point_names, self.edge_vertices[keep], self.edge_t[keep])
 
     def vertex_of(self, point: int) -> int | None:
         """The vertex paired with feature point ``point``, or None if it has none."""
@@ -212,9 +282,11 @@ class LandmarkScheme:
     def to_dict(self) -> dict:
         """Plain-data (JSON-serialisable) form; :meth:`from_dict` inverts it."""
         pairs = []
-        for p, v, c in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist(),
-                           strict=True):
+        for p, v, c, v2, t in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist(),
+                                  self.edge_vertices.tolist(), self.edge_t.tolist(), strict=True):
             item = {"point": p, "vertex": v, "contour": bool(c)}
+            if t:
+                item["edge_vertex"], item["edge_t"] = v2, t
             if self.point_names is not None:
                 item["name"] = self.point_names[p]
             pairs.append(item)
@@ -232,12 +304,14 @@ class LandmarkScheme:
         pairs = d["pairs"]
         return cls(d["name"], d["n_points"], [q["point"] for q in pairs], [q["vertex"] for q in pairs],
                    [bool(q.get("contour", False)) for q in pairs],
-                   None if d.get("point_names") is None else tuple(d["point_names"]))
+                   None if d.get("point_names") is None else tuple(d["point_names"]),
+                   [q.get("edge_vertex", q["vertex"]) for q in pairs], [q.get("edge_t", 0.0) for q in pairs])
 
     @cached_property
     def fingerprint(self) -> str:
         """The scheme's identity: SHA-256 over its :attr:`name`, :attr:`n_points`, the pairs
-        (:attr:`point_indices`, :attr:`vertex_indices`), :attr:`contour` and :attr:`point_names`
+        (:attr:`point_indices`, :attr:`vertex_indices`, and :attr:`edge_vertices` / :attr:`edge_t`
+        when a pair lies between two vertices), :attr:`contour` and :attr:`point_names`
         (:func:`~candidefit.model.candide.fingerprint_of`).
 
         The name counts: it is what results and messages call the scheme, and a scheme has no
@@ -250,9 +324,11 @@ class LandmarkScheme:
         str
             64 hexadecimal digits (computed once; the arrays are read-only).
         """
-        return fingerprint_of((np.array([self.n_points]), self.point_indices, self.vertex_indices,
-                               np.asarray(self.contour, dtype=bool)),
-                              ((self.name,), self.point_names))
+        arrays = (np.array([self.n_points]), self.point_indices, self.vertex_indices,
+                  np.asarray(self.contour, dtype=bool))
+        if self.has_edge_pairs:  # (a scheme of vertex pairs keeps the fingerprint it always had)
+            arrays += (self.edge_vertices, self.edge_t)
+        return fingerprint_of(arrays, ((self.name,), self.point_names))
 
     def equals(self, other: LandmarkScheme) -> bool:
         """True if both schemes have the same name, size, pairs, contour flags and point names
@@ -411,6 +487,20 @@ _MUCT68_PAIRS: tuple[tuple[int, int], ...] = (
     (60, 84), (61, 40), (62, 83), (63, 81), (64, 87), (65, 82),
 )
 _MUCT_OUTLINE = range(15)
+# The MUCT points that lie between two vertices: point -> (second vertex v_b, t), the model point
+# being (1 − t)·v_a + t·v_b with v_a the point's vertex in _MUCT68_PAIRS. t was fitted (DLT-S-λ,
+# least squares on the residuals, mirror partners together, until it settled) on the frontal
+# faces of the even-numbered MUCT subjects and checked on the odd ones (docs/landmarks.md):
+# the eye corners lie inside CANDIDE-3's eye on the corner-to-corner line (MUCT's marked eye is
+# 0.37 pupil distances wide, CANDIDE-3's 0.60), the upper lip's side points towards the corners,
+# the lower lip's towards its middle, the nostrils towards the alae.
+_MUCT68_EDGES: dict[int, tuple[int, float]] = {
+    27: (56, 0.20), 32: (23, 0.20),  # outer eye corners, towards the inner corner
+    29: (53, 0.18), 34: (20, 0.18),  # inner eye corners, towards the outer corner
+    46: (59, 0.35), 47: (26, 0.35),  # nostrils, towards the alar-cheek junctions
+    49: (64, 0.15), 53: (31, 0.15),  # outer upper lip, towards the mouth corners
+    56: (8, 0.27), 58: (8, 0.27),  # outer lower lip, towards its middle
+}
 
 
 def muct68() -> LandmarkScheme:
@@ -419,10 +509,13 @@ def muct68() -> LandmarkScheme:
     Returns
     -------
     LandmarkScheme
-        47 pairs, 9 of them face-outline (contour) points.
+        47 pairs, 9 of them face-outline (contour) points; 10 of them (eye corners, nostrils,
+        the lips' side points) lie between their vertex and a second one (:attr:`LandmarkScheme.edge_t`).
     """
     p, v = np.array(_MUCT68_PAIRS, dtype=np.int64).T
-    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES)
+    v2 = np.array([_MUCT68_EDGES.get(int(q), (int(w), 0.0))[0] for q, w in zip(p, v, strict=True)], dtype=np.int64)
+    t = np.array([_MUCT68_EDGES.get(int(q), (0, 0.0))[1] for q in p])
+    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES, v2, t)
 
 
 # The MediaPipe Face Mesh <-> CANDIDE-3 table: (Face Mesh landmark, vertex). Built by

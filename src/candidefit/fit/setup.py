@@ -43,6 +43,9 @@ class FitSetup:
         All estimated parameter indices.
     point_indices, vertex_indices, contour : ndarray
         The scheme's pairs after the contour treatment.
+    edge_vertices, edge_t : ndarray
+        Keyword-only: the second vertex and weight of each of those pairs (a point between two
+        vertices, :attr:`candidefit.fit.schemes.LandmarkScheme.edge_t`; 0 at its vertex).
     contour_mode : str
         The options' contour treatment.
     outline_edges : ndarray (E, 2)
@@ -93,6 +96,8 @@ class FitSetup:
     outline_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     shape_ridge_weights: np.ndarray = field(kw_only=True)
     block_columns: dict = field(kw_only=True, default_factory=dict)
+    edge_vertices: np.ndarray = field(kw_only=True)
+    edge_t: np.ndarray = field(kw_only=True)
 
     def columns(self, nc: int) -> tuple[np.ndarray, np.ndarray]:
         """:attr:`block_local` with ``nc`` camera columns first in every block, shifted by ``nc``,
@@ -132,15 +137,17 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     vi = np.asarray(scheme.vertex_indices)
     contour = np.asarray(scheme.contour, dtype=bool)
     if options.contour == "exclude":
+        scheme = scheme.without_contour()
         pi, vi, contour = pi[~contour], vi[~contour], contour[~contour]
     restricted = options.correlation == "restricted"
     allowed_a = None
     if method.action_units == "a6":
         allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
     # subsets from the fixed correspondence (contour points included at their nominal vertices)
-    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c, restricted)
+    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c, restricted,
+                          M_I=scheme.pair_rows(model.S))
     an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c, restricted,
-                          allowed=allowed_a)
+                          allowed=allowed_a, M_I=scheme.pair_rows(model.A))
     ks = model.n_shape_units
     est_s = np.array(sh.estimable, dtype=np.int64)
     est_a = np.array(an.estimable, dtype=np.int64) + ks
@@ -173,12 +180,13 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
                      contour_candidates=on_outline,
                      free_basis=free_basis,
-                     spans_3d=_spans_3d(model.vertices[vi]),
+                     spans_3d=_spans_3d(scheme.pair_points(model.vertices)),
                      free_triangles=tri_free,
                      prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                      basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                      outline_columns=vertex_columns(on_outline[5]),
-                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks))
+                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
+                     edge_vertices=np.asarray(scheme.edge_vertices), edge_t=np.asarray(scheme.edge_t))
     return setup
 
 

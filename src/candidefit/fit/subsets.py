@@ -171,7 +171,7 @@ class SubsetSplit:
 
 
 def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAMBDA_C_DEFAULT,
-                     restricted: bool = True, allowed=None) -> SubsetSplit:
+                     restricted: bool = True, allowed=None, M_I: np.ndarray | None = None) -> SubsetSplit:
     """Estimable units of ``M`` for the feature-point vertices ``I`` and their subsets ``U_k``.
 
     Parameters
@@ -190,12 +190,17 @@ def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAM
     allowed : array_like of int, optional
         Restrict the estimation to these units (e.g. the six AUVs of the usual practice); the
         others are reported as not estimated.
+    M_I : ndarray (3P, K), optional
+        The rows of the feature points when they are not all at vertices (points between two
+        vertices: :meth:`candidefit.fit.schemes.LandmarkScheme.pair_rows`); default
+        ``restrict_rows(M, vertex_indices)``.
 
     Returns
     -------
     SubsetSplit
     """
-    M_I = restrict_rows(M, vertex_indices)
+    if M_I is None:
+        M_I = restrict_rows(M, vertex_indices)
     est = estimable_columns(M_I)
     if allowed is not None:
         est = np.array([i for i in est if i in set(int(a) for a in allowed)], dtype=np.int64)
