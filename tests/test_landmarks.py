@@ -20,6 +20,7 @@ from candidefit.fit.schemes import (
     get_scheme,
     ibug49,
     ibug68,
+    muct68,
 )
 from candidefit.io.landmarks import (
     format_pts,
@@ -134,10 +135,50 @@ def test_select_and_without_contour():
 
 
 def test_to_dict_round_trip():
-    for s in (ibug68(), ibug49()):
+    for s in (ibug68(), ibug49(), muct68()):
         d = json.loads(json.dumps(s.to_dict()))
         assert d["n_pairs"] == len(s) and d["pairs"][0]["point"] == int(s.point_indices[0])
         assert LandmarkScheme.from_dict(d) == s
+
+
+def test_edge_pairs_interpolate_points_and_unit_rows(model):
+    """A pair between two vertices: its model point is (1 − t)·v_a + t·v_b, its unit rows the same
+    mix, and it survives restricted / without_contour / to_dict; t = 0 is the plain vertex pair."""
+    s = LandmarkScheme("e", 4, [0, 1, 2, 3], [62, 53, 85, 10], [True, False, False, True],
+                       edge_vertices=[62, 56, 8, 10], edge_t=[0.0, 0.25, 0.5, 0.0])
+    assert s.has_edge_pairs and s.edge_t.tolist() == [0.0, 0.25, 0.5, 0.0]
+    v = model.vertices
+    X = s.pair_points(v)
+    np.testing.assert_allclose(X[1], 0.75 * v[53] + 0.25 * v[56])
+    np.testing.assert_allclose(X[2], 0.5 * (v[85] + v[8]))
+    np.testing.assert_array_equal(X[[0, 3]], v[[62, 10]])
+    p = np.random.default_rng(1).normal(size=model.A.shape[1])
+    moved = (v.ravel() + model.A @ p).reshape(-1, 3)
+    np.testing.assert_allclose((s.pair_rows(model.A) @ p).reshape(-1, 3), s.pair_points(moved) - X, atol=1e-12)
+    r = s.restricted(np.array([True, True, False, True]))
+    assert r.edge_vertices.tolist() == [62, 56, 10] and r.edge_t.tolist() == [0.0, 0.25, 0.0]
+    assert s.without_contour().edge_t.tolist() == [0.25, 0.5]
+    d = json.loads(json.dumps(s.to_dict()))
+    assert d["pairs"][1]["edge_vertex"] == 56 and "edge_t" not in d["pairs"][0]
+    assert LandmarkScheme.from_dict(d) == s
+    plain = LandmarkScheme("e", 4, [0, 1, 2, 3], [62, 53, 85, 10], [True, False, False, True])
+    assert s != plain and not plain.has_edge_pairs and plain.edge_vertices.tolist() == [62, 53, 85, 10]
+    # all weights 0: the same scheme (and fingerprint) as the plain one
+    assert LandmarkScheme("e", 4, [0, 1, 2, 3], [62, 53, 85, 10], [True, False, False, True],
+                          edge_vertices=[62, 56, 8, 10], edge_t=np.zeros(4)) == plain
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(edge_vertices=[1, 2]), "together"),
+    (dict(edge_vertices=[1, 2], edge_t=[0.0, 1.5]), r"edge_t must be in \[0, 1\]"),
+    (dict(edge_vertices=[1, 2], edge_t=[0.5, 0.0]), "contour pair must sit at its vertex"),
+    (dict(edge_vertices=[1], edge_t=[0.5]), "one entry per pair"),
+    (dict(edge_vertices=[-1, 2], edge_t=[0.0, 0.5]), "negative edge vertex"),
+])
+def test_edge_pair_errors_name_the_scheme(kw, match):
+    with pytest.raises(ValueError, match=match) as exc:
+        LandmarkScheme("bad", 2, [0, 1], [5, 6], [True, False], **kw)
+    assert "'bad'" in str(exc.value)
 
 
 def test_get_scheme_names():

@@ -20,7 +20,8 @@ from candidefit.evaluation.muct_data import (
     read_muct,
     select_faces,
 )
-from candidefit.fit.schemes import MUCT68_NAMES, get_scheme, muct68
+from candidefit.fit.schemes import MUCT68_NAMES, LandmarkScheme, get_scheme, muct68
+from candidefit.model.lookup import load_model
 
 MUCT = Path(__file__).resolve().parents[1].parent / "shared" / "muct" / "muct68.csv"
 needs_muct = pytest.mark.skipif(not MUCT.is_file(), reason=f"MUCT landmarks {MUCT} not found")
@@ -54,15 +55,61 @@ def test_muct68_pairs_count_unique_and_contour_flags(model):
 
 
 def test_muct68_table_is_mirror_symmetric(model):
-    """The mirror partner of each pair's point is paired with the vertex at the mirrored position."""
+    """The mirror partner of each pair's point is paired with the vertex at the mirrored position
+    (and, for a point between two vertices, with the mirrored segment at the same t)."""
     s = muct68()
     v = model.vertices
-    for p, vi in zip(s.point_indices.tolist(), s.vertex_indices.tolist(), strict=True):
+    X = s.pair_points(v)
+    for k, (p, vi) in enumerate(zip(s.point_indices.tolist(), s.vertex_indices.tolist(), strict=True)):
         q = MUCT68_MIRROR[p]
         wq = s.vertex_of(q)
         assert wq is not None, f"point {p} is paired, its mirror {q} is not"
         np.testing.assert_allclose(v[wq], v[vi] * [-1, 1, 1], atol=1e-9)
-        assert s.contour[s.point_indices == q][0] == s.contour[s.point_indices == p][0]
+        kq = int(np.flatnonzero(s.point_indices == q)[0])
+        assert s.contour[kq] == s.contour[k] and s.edge_t[kq] == s.edge_t[k]
+        np.testing.assert_allclose(v[s.edge_vertices[kq]], v[s.edge_vertices[k]] * [-1, 1, 1], atol=1e-9)
+        np.testing.assert_allclose(X[kq], X[k] * [-1, 1, 1], atol=1e-9)
+
+
+def test_muct68_edge_pairs():
+    """Ten points lie between two vertices (docs/landmarks.md): the eye corners on the
+    corner-to-corner line, the nostrils towards the alae, the lips' side points along the lip."""
+    s = muct68()
+    on_edge = {int(p): (int(a), int(b), float(t)) for p, a, b, t in
+               zip(s.point_indices, s.vertex_indices, s.edge_vertices, s.edge_t, strict=True) if t}
+    assert on_edge == {27: (53, 56, 0.20), 32: (20, 23, 0.20), 29: (56, 53, 0.18), 34: (23, 20, 0.18),
+                       46: (76, 59, 0.35), 47: (75, 26, 0.35), 49: (80, 64, 0.15), 53: (79, 31, 0.15),
+                       56: (85, 8, 0.27), 58: (86, 8, 0.27)}
+    assert not np.any(s.edge_t[s.contour])  # the outline slides: its pairs stay at their vertices
+    assert np.array_equal(s.edge_vertices[s.edge_t == 0], s.vertex_indices[s.edge_t == 0])
+    # an edge pair's model point is no other pair's
+    X = s.pair_points(load_model().vertices)
+    d = np.linalg.norm(X[:, None] - X[None], axis=2) + np.eye(47)
+    assert d[s.edge_t > 0].min() > 0.01
+
+
+def test_a_fit_reaches_points_between_vertices(model):
+    """Feature points made at the table's model points of a deformed mesh (a fit to a MUCT
+    face, projected by its camera) are fitted back to sub-pixel error with the edge pairs, and
+    the result's model points are those segment points; with every pair at its vertex, not."""
+    from candidefit.fit.fitting import fit_landmarks
+
+    s = muct68()
+    face = next(f for f in read_muct(MUCT, s).faces if f.name == "i000qa-fn") if MUCT.is_file() else None
+    if face is None:
+        pytest.skip("MUCT landmarks not found")
+    fixed = dict(image_size=(480, 640), contour="fixed")
+    ref = fit_landmarks(face.landmarks, s, model, method="DLT-S-lambda", **fixed)
+    lm = np.full((68, 2), np.nan)
+    lm[s.point_indices] = ref.camera.project(s.pair_points(ref.mesh.v_hat))
+    lm = np.nan_to_num(lm)
+    for method in ("DLT", "A"):
+        res = fit_landmarks(lm, s, model, method=method, **fixed)
+        plain = LandmarkScheme(s.name, 68, s.point_indices, s.vertex_indices, s.contour, s.point_names)
+        worse = fit_landmarks(lm, plain, model, method=method, **fixed)
+        np.testing.assert_allclose(res.mesh.model_points, s.pair_points(res.mesh.v_hat), atol=1e-9)
+        assert worse.mse_px2 > 1.5 * res.mse_px2, method  # (A: Ahlberg's linearised orthographic fit)
+    assert fit_landmarks(lm, s, model, method="DLT", **fixed).mse_px2 < 0.05
 
 
 def test_restricted_drops_unavailable_pairs():
