@@ -324,10 +324,10 @@ class LandmarkScheme:
         str
             64 hexadecimal digits (computed once; the arrays are read-only).
         """
-        arrays = (np.array([self.n_points]), self.point_indices, self.vertex_indices,
-                  np.asarray(self.contour, dtype=bool))
+        arrays = [np.array([self.n_points]), self.point_indices, self.vertex_indices,
+                  np.asarray(self.contour, dtype=bool)]
         if self.has_edge_pairs:  # (a scheme of vertex pairs keeps the fingerprint it always had)
-            arrays += (self.edge_vertices, self.edge_t)
+            arrays += [self.edge_vertices, self.edge_t]
         return fingerprint_of(arrays, ((self.name,), self.point_names))
 
     def equals(self, other: LandmarkScheme) -> bool:
