@@ -280,3 +280,22 @@ def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
     assert res.complete and res.n_frames == 5 and res.n_found == 5 and cam.released
     assert any("stopped delivering frames after 5" in w for w in res.warnings)
     assert (tmp_path / "camera0_track.csv").read_text().count("\n") == 6  # header + 5 rows
+
+
+def test_cli_fit_leaks_no_native_log_line(shared_dir, mp_detector, tmp_path):
+    """MediaPipe's TensorFlow Lite start-up line (``W0000 ... inference_feedback_manager.cc``),
+    written by its threads a moment after a graph's first run, never reaches stderr: 3 runs of the
+    real executable, each with only our own lines on stderr."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("candidefit")
+    if not exe.is_file():
+        pytest.skip("the candidefit executable is not installed")
+    for k in range(3):
+        res = subprocess.run([str(exe), "fit", str(shared_dir / "images" / "obama.jpg"), "--detector", "mediapipe",
+                              "-o", str(tmp_path / str(k))], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        assert "W0000" not in res.stderr and "inference_feedback_manager" not in res.stderr, res.stderr
+        assert (tmp_path / str(k) / "obama.json").is_file()

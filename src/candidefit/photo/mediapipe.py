@@ -47,6 +47,9 @@ CROP_MARGIN = 0.6
 #: their boxes) are the same face.
 SAME_FACE_IOU = 0.2
 
+#: Side in pixels of the blank image every graph is run on once when the detector is built.
+_WARM_UP_SIDE = 64
+
 
 def import_mediapipe():
     """MediaPipe's ``face_mesh`` and ``face_detection`` solution modules.
@@ -127,6 +130,12 @@ class MediaPipeDetector:
                 min_detection_confidence=self.min_detection_confidence)
             self._faces = face_detection.FaceDetection(
                 model_selection=1, min_detection_confidence=self.min_detection_confidence)
+            # A graph's first run starts TensorFlow Lite, whose threads log a line ("W0000 ...
+            # inference_feedback_manager.cc ...") on fd 2 a moment later: run every graph once on
+            # a blank image while fd 2 is still silenced, so that the line falls inside.
+            blank = np.zeros((_WARM_UP_SIDE, _WARM_UP_SIDE, 3), dtype=np.uint8)
+            for graph in (self._faces, self._mesh, self._crop_mesh):
+                graph.process(blank)
         self._started: set[int] = set()  # graphs run once: a graph's first run prints its start-up lines on fd 2
         self.last_timing: dict[str, float] = {"detection": 0.0, "landmarks": 0.0}
 
