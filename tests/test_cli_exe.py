@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -217,10 +218,27 @@ def test_evaluate_output_onto_a_file_is_refused_before_the_run(model_path, tmp_p
     pytest.importorskip("matplotlib")  # without it, -o is refused for that first
     target = tmp_path / "report.md"
     target.write_text("keep me")
-    t0 = time.monotonic()
-    line = assert_one_error_line(run("evaluate", "-o", target, "--model", model_path))
-    assert time.monotonic() - t0 < 20  # the default 7,600-fit run never started
+    with _refused_before_the_run(tmp_path) as res:
+        res.append(run("evaluate", "-o", target, "--model", model_path))
+    line = assert_one_error_line(res[0])
     assert str(target) in line and target.read_text() == "keep me"
+
+
+@contextmanager
+def _refused_before_the_run(folder: Path):
+    """Around one ``evaluate`` run that must be refused before the default 7,600-fit run starts
+    (yields a list for the CompletedProcess): nothing on stdout (no report), no file added to
+    ``folder``, and less CPU time in the child than the run would take (CPU time, not wall time,
+    so that a loaded machine does not fail it; the run is minutes of CPU)."""
+    import resource
+
+    before, cpu0 = sorted(folder.rglob("*")), resource.getrusage(resource.RUSAGE_CHILDREN)
+    out: list = []
+    yield out
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert out[0].stdout == "", out[0].stdout[:500]
+    assert sorted(folder.rglob("*")) == before
+    assert (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime) < 30
 
 
 def _unwritable_folder(tmp_path: Path) -> Path | None:
@@ -245,10 +263,9 @@ def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(mod
     target = _unwritable_folder(tmp_path)
     if target is None:
         pytest.skip("no unwritable folder available (root without a read-only /sys)")
-    t0 = time.monotonic()
-    line = assert_one_error_line(run("evaluate", "-o", target, "--model", model_path))
-    assert time.monotonic() - t0 < 20
-    assert "cannot write" in line
+    with _refused_before_the_run(tmp_path) as res:
+        res.append(run("evaluate", "-o", target, "--model", model_path))
+    assert "cannot write" in assert_one_error_line(res[0])
 
 
 @pytest.mark.slow

@@ -143,10 +143,10 @@ def test_cli_prints_the_flags(einstein_pts, tmp_path, capsys):
     pytest.importorskip("dlib")
     photo = einstein_pts.with_suffix(".jpg")
     assert main(["fit", str(photo), "--upsample", "7", "-o", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == (f"candidefit: error: {photo}: --upsample must be an integer from 0 to 4 "
+    assert capsys.readouterr().err == ("candidefit: error: --upsample must be an integer from 0 to 4 "
                                        "(or a list of them), got 7\n")
     assert main(["fit", str(photo), "--min-score", "nan", "-o", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == f"candidefit: error: {photo}: --min-score must be a finite number, got nan\n"
+    assert capsys.readouterr().err == "candidefit: error: --min-score must be a finite number, got nan\n"
 
 
 def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, monkeypatch, capsys):

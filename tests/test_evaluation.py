@@ -362,7 +362,8 @@ def test_folder_without_any_face_is_refused(model, tmp_path):
     assert exc.value.param == "images" and "--" not in str(exc.value) and "\n" not in str(exc.value)
     from candidefit.cli.common import cli_message
 
-    assert cli_message(exc.value).endswith(": --images: no image with a .pts annotation beside it and no detected face")
+    assert cli_message(exc.value).endswith(": --images: no annotated photo in the folder (an image with its .pts "
+                                           "annotation beside it)")
 
 
 def test_an_interrupted_parallel_run_terminates_its_workers(model):

@@ -356,6 +356,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
                          scheme=scheme, chunk_size=chunk_size, video_chunk=video_chunk, max_pixels=max_pixels,
                          overlays=bool(overlays),
                          out=str(out))
+    units = _planned(inputs, config, warn)  # nothing to fit: one error, before any folder or cluster
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError("is not a folder", str(out), param="out")
@@ -367,7 +368,6 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
         previous = None
     _check_fingerprint(out, previous, fingerprint, settings)
     dataset.remove_stale(out)
-    units = plan_units(inputs, config, warn)
     if previous is not None:
         units = keep_whole_videos(units, previous.get("units", []))
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous)
@@ -389,6 +389,20 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     summary.seconds = time.perf_counter() - t0
     summary.faces_per_s = summary.faces_run / summary.seconds if summary.seconds > 0 else 0.0
     return summary
+
+
+def _planned(inputs, config, warn) -> list:
+    """The units of ``inputs`` (:func:`candidefit.batch.plan.plan_units`), the planning's warnings
+    passed on to ``warn``; an InputError (one line) when no unit has anything to fit (every input
+    missing, unreadable, an empty table or one of another header)."""
+    notes: list[str] = []
+    units = plan_units(inputs, config, notes.append)
+    if not any(u.fits for u in units):
+        raise InputError(notes[0] if len(notes) == 1 else
+                         f"nothing to fit ({len(notes)} problems): " + "; ".join(notes))
+    for note in notes:
+        warn(note)
+    return units
 
 
 def _run_units(todo, config, model, out: Path, scheduler, workers, summary: BatchSummary, report, progress,

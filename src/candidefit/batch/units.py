@@ -15,7 +15,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -120,7 +120,12 @@ class WorkUnit:
         The input as given (file or folder).
     chunk : int
         The unit's number within its input.
+    fits : bool
+        Whether the unit has anything to fit (False: only error rows, e.g. an input that could
+        not be read); a run whose units all have ``fits`` False is refused before any cluster starts.
     """
+
+    fits: ClassVar[bool] = True
 
     input: str
     source: str
@@ -167,6 +172,8 @@ class WorkUnit:
 class FailedInput(WorkUnit):
     """An input that could not even be planned (missing file, unreadable table): one error row."""
 
+    fits: ClassVar[bool] = False
+
     message: str = ""
 
     def rows(self, state, config) -> list[dict[str, Any]]:
@@ -177,6 +184,8 @@ class FailedInput(WorkUnit):
 class SkippedRows(WorkUnit):
     """The rows of a landmark table that give no face (:class:`candidefit.evaluation.muct_data.SkippedRow`):
     one error row each (``line``, ``item`` = the name when there is one, the reason)."""
+
+    fits: ClassVar[bool] = False
 
     skipped: tuple[tuple[int, str | None, str], ...] = ()
 

@@ -21,6 +21,9 @@ from typing import Any
 import typer
 
 from candidefit.cli.common import (
+    SCHEMES,
+    HelpCommand,
+    HelpGroup,
     JsonOpt,
     ModelOpt,
     cli_message,
@@ -37,8 +40,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    cls=HelpGroup,
 )
-model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True)
+model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True, cls=HelpGroup)
 app.add_typer(model_app, name="model")
 
 
@@ -59,7 +63,7 @@ def _options(
     """Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces."""
 
 
-@app.command()
+@app.command(cls=HelpCommand)
 def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
     """Print a summary of the CANDIDE-3 model: sizes, unit names, where it was found."""
     from candidefit.model.lookup import load_model
@@ -70,6 +74,7 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
         _print_json(summary)
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     con = Console()
@@ -79,16 +84,16 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
         t.add_row(k.replace("_", " "), str(summary[k]))
     con.print(t)
     con.print("[bold]shape units:[/bold] " + "; ".join(summary["shape_unit_names"]))
-    con.print("[bold]animation units:[/bold] " + "; ".join(
-        f"{i}" + (f" [{u}]" if u else "") for i, u in zip(summary["animation_unit_ids"],
-                                                          summary["animation_unit_fap_units"], strict=True)))
+    con.print("[bold]animation units:[/bold] " + "; ".join(  # names, with their FAP unit
+        escape(n) + (escape(f" [{u}]") if u else "") for n, u in zip(summary["animation_unit_names"],
+                                                                    summary["animation_unit_fap_units"], strict=True)))
 
 
-@app.command()
+@app.command(cls=HelpCommand)
 def subsets(
     landmarks: str = typer.Option(
         "ibug68", "--landmarks",
-        help="Landmark scheme: ibug68, ibug49, all, or a CSV file (point,vertex).",
+        help=f"Landmark scheme: {SCHEMES}, or a CSV file (point,vertex).",
     ),
     lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
     full: bool = typer.Option(
@@ -100,12 +105,10 @@ def subsets(
 ):
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
     from candidefit.fit.schemes import get_scheme
-    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, split_parameters
+    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
-    lc = LAMBDA_C_DEFAULT if lambda_c is None else lambda_c
-    if not 0.0 < lc <= 1.0:
-        raise InputError(f"--lambda-c must be in (0, 1], got {lc}")
+    lc = check_lambda_c(LAMBDA_C_DEFAULT if lambda_c is None else lambda_c)
     m = load_model(model)
     scheme = get_scheme(landmarks, m)
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full,
@@ -121,6 +124,9 @@ def subsets(
         "estimable_shape_units": len(s.estimable),
         "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
         "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
+        # the names beside the counts above (kept as counts for existing readers)
+        "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
+        "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
         "animation_subsets": a.subset_names(),
         "shape_subsets": s.subset_names(),
     }
@@ -140,7 +146,7 @@ def subsets(
             typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
 
 
-@app.command()
+@app.command(cls=HelpCommand)
 def bench(
     faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
@@ -154,7 +160,9 @@ def bench(
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
-    """CPU and wall time per fit (median, p90) of every method on a fixed, seeded set of synthetic faces
+    """Time every fitting method: CPU and wall time per fit on seeded synthetic faces.
+
+    The median and p90 of every method on a fixed, seeded set of synthetic faces
     (one thread; DLT-S-lambda also with the contour fixed); fit_many's steady-state faces/s with 1 and
     2 workers held by the Fitter (started and warmed up before the timed call, which fits the faces
     repeated to at least 1,000; the start-up is reported on its own, with the CPU time per face of the
@@ -235,20 +243,20 @@ def _register_commands() -> None:
     from candidefit.cli.photo import demo, fit, track
     from candidefit.cli.view import view
 
-    app.command()(fit)
-    app.command()(track)
-    app.command()(demo)
-    app.command()(evaluate)
-    app.command()(view)
+    app.command(cls=HelpCommand)(fit)
+    app.command(cls=HelpCommand)(track)
+    app.command(cls=HelpCommand)(demo)
+    app.command(cls=HelpCommand)(evaluate)
+    app.command(cls=HelpCommand)(view)
     from candidefit.cli.batch import batch
 
-    app.command()(batch)
+    app.command(cls=HelpCommand)(batch)
 
 
 _register_commands()
 
 
-@model_app.command("install")
+@model_app.command("install", cls=HelpCommand)
 def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, readable=True,
                                               help="The .wfm file to validate and install.")):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory."""
@@ -258,7 +266,7 @@ def model_install(file: Path = typer.Argument(..., exists=True, dir_okay=False, 
     typer.echo(f"installed {file} -> {dest}")
 
 
-@model_app.command("path")
+@model_app.command("path", cls=HelpCommand)
 def model_path(model: Path | None = ModelOpt):
     """Print where the model is found (and every place searched)."""
     from candidefit.model.lookup import find_model, model_search_path

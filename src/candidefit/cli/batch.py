@@ -16,7 +16,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import JsonOpt, ModelOpt, ProgressBar, cli_message, stderr_line, warning_line
+from candidefit.cli.common import SCHEMES, JsonOpt, ModelOpt, ProgressBar, cli_message, stderr_line, warning_line
 from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.photo import (
     CameraOpt,
@@ -77,7 +77,7 @@ def batch(
     every: int = typer.Option(1, "--every", min=1, help="Fit every K-th video frame."),
     image_size: tuple[int, int] | None = typer.Option(None, "--image-size", show_default=False,
                                                       help="Width and height of landmark files without a photo."),
-    scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of landmark files: ibug68, ibug49, all or a CSV."),
+    scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of landmark files: {SCHEMES} or a CSV."),
     chunk_size: int = typer.Option(250, "--chunk-size", min=1, help="MUCT table rows per work unit."),
     video_chunk: int = typer.Option(3000, "--video-chunk", min=1, help="Video frames per work unit (a killed run "
                                     "resumes at the first range not written)."),

@@ -12,9 +12,17 @@ from typing import Any
 import typer
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
-           "stderr_line", "ProgressBar"]
+           "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES"]
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: see 'candidefit info').")
+#: Written in a help text, replaced by the landmark scheme names of the registry
+#: (:data:`candidefit.fit.schemes.SCHEME_NAMES`) when the help is shown (no NumPy import at start-up).
+SCHEMES = "{schemes}"
+
+#: The plain metavar of each of Typer's type labels (``<float>``, ``<int range>``) in ``--help``.
+_METAVARS = {"float": "FLOAT", "int": "INT", "str": "TEXT", "path": "PATH", "file": "FILE", "dir": "DIR"}
+
+ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' "
+                        "finds).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -30,10 +38,12 @@ FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--cam
               # fit and track (pipeline and detect)
               "smooth": "--smooth", "settle_frames": "--settle-frames", "min_score": "--min-score",
               "upsample": "--upsample", "detect_scale": "--detect-scale",
+              "detector": "--detector",
               # evaluate (EvaluationConfig and the MUCT reader)
               "data": "--data", "trials": "--trials", "seed": "--seed", "noise_px": "--noise",
               "landmarks": "--landmarks", "jobs": "--jobs", "variants": "--variants",
-              "images": "--images", "muct": "--muct", "subset": "--subset", "faces": "--faces"}
+              "images": "--images", "muct": "--muct", "subset": "--subset", "faces": "--faces",
+              "jaw": "--jaw"}
 
 
 def cli_message(exc) -> str:
@@ -148,3 +158,48 @@ class ProgressBar:
     def __exit__(self, *exc) -> None:
         if self._p is not None:
             self._p.stop()
+
+
+def _plain_help(param, ctx) -> None:
+    """Make one parameter's ``--help`` entry plain: ``FLOAT``/``PATH``/``INT INT`` instead of Typer's
+    ``<float>``/``<path>``/``<int,int>`` (nothing for a flag), and :data:`SCHEMES` filled in."""
+    if param.help and SCHEMES in param.help:
+        from candidefit.fit.schemes import SCHEME_NAMES
+
+        param.help = param.help.replace(SCHEMES, ", ".join(SCHEME_NAMES))
+    if param.param_type_name == "argument":
+        param.__class__ = _PlainArgument
+    elif param.metavar is None:
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+        else:
+            label = param.display_type(ctx).strip("<>").removeprefix("list[").removesuffix("]")
+            labels = [t.removesuffix(" range") for t in label.split(",")]
+            param.metavar = " ".join(_METAVARS.get(t, t.upper()) for t in labels)
+
+
+class _PlainArgument(typer.core.TyperArgument):
+    """An argument whose help row shows its name only (``IMAGES...``), not Typer's ``<list[Path]>``."""
+
+    def display_type_rich(self, ctx):  # noqa: D102 - Typer's API
+        return None
+
+
+class HelpCommand(typer.core.TyperCommand):
+    """A command whose ``--help`` shows plain metavars and the scheme names (:func:`_plain_help`)."""
+
+    def get_params(self, ctx):  # noqa: D102 - Click's API
+        params = super().get_params(ctx)
+        for p in params:
+            _plain_help(p, ctx)
+        return params
+
+
+class HelpGroup(typer.core.TyperGroup):
+    """The command group of :class:`HelpCommand` (its own ``--version`` and ``--help`` plain too)."""
+
+    def get_params(self, ctx):  # noqa: D102 - Click's API
+        params = super().get_params(ctx)
+        for p in params:
+            _plain_help(p, ctx)
+        return params

@@ -117,7 +117,7 @@ def evaluate(
         help="Landmark scheme: ibug68 or all (--data muct: muct68).",
     ),
     lambda_t: float = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior."),
-    lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1)."),
+    lambda_c: float = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1]."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs)."),
     output: Path | None = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here."),
     json_out: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
@@ -135,7 +135,7 @@ def evaluate(
                                      "λ_t sweep on MUCT and synthetic faces; Pareto plot and table with -o)."),
     model: Path | None = typer.Option(None, "--model", help="CANDIDE-3 .wfm file."),
 ):
-    """Evaluate every fitting variant of the paper on synthetic or real faces (issue #4)."""
+    """Evaluate every fitting variant of the paper on synthetic or real faces."""
     from rich.console import Console
 
     from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation

@@ -32,6 +32,7 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import (
+    SCHEMES,
     JsonOpt,
     ModelOpt,
     ProgressBar,
@@ -42,6 +43,7 @@ from candidefit.cli.common import (
 )
 from candidefit.cli.common import print_json as _print_json
 from candidefit.errors import CandidefitError, FitError, InputError
+from candidefit.util.paths import stored_path
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 
@@ -72,12 +74,12 @@ CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more
 DetectorOpt = typer.Option(
     "dlib", "--detector",
     help="Face and landmark detector: dlib (68 iBUG points) or mediapipe (478 Face Mesh points, all 65 action "
-         "units; pip install 'candidefit[mediapipe]').",
+         "units; pip install 'candidefit\\[mediapipe]').",
 )
 MinScoreOpt = typer.Option(
     None, "--min-score",
     help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); "
-         "lower ones are ignored, also by --all-faces.",
+         "lower ones are ignored.",
     show_default=False,
 )
 
@@ -220,6 +222,25 @@ def _options(kw: dict):
     return merge_options(None, kw)
 
 
+def _check_min_score(min_score: float | None) -> None:
+    """Refuse a ``--min-score`` that is not a finite number, once, before any input is read."""
+    import math
+
+    if min_score is not None and not math.isfinite(min_score):
+        raise InputError(f"--min-score must be a finite number, got {min_score}")
+
+
+def _detection(detector_name: str, upsample: int | None, cnn: bool, min_score: float | None,
+               detect_scale: str = "auto", tracking: bool = False):
+    """The detector of the shared detection options (``--detector``, ``--upsample``, ``--cnn``,
+    ``--detect-scale``, ``--min-score``), checked once before any input is read: a bad setting is
+    one error line naming its flag (exit status 2), not one line per input."""
+    from candidefit.photo.pipeline import make_detector
+
+    _check_min_score(min_score)
+    return make_detector(detector_name, tracking=tracking, upsample=upsample, cnn=cnn, detect_scale=detect_scale)
+
+
 def _exit_status(n_ok: int, n_failed: int) -> int:
     if n_failed == 0:
         return 0
@@ -272,7 +293,7 @@ def fit(
         help="Image width and height in pixels, when there is no photo.",
         show_default=False,
     ),
-    scheme: str = typer.Option("ibug68", "--scheme", help="Scheme of --landmarks: ibug68, ibug49, all or a CSV file."),
+    scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of --landmarks: {SCHEMES} or a CSV file."),
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
@@ -296,20 +317,16 @@ def fit(
     candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
+    from candidefit.fit.schemes import get_scheme
     from candidefit.model.lookup import load_model
-    from candidefit.photo.pipeline import (
-        check_output_dir,
-        detector_scheme,
-        fit_image,
-        make_detector,
-        output_names,
-        write_outputs,
-    )
+    from candidefit.photo.pipeline import check_output_dir, detector_scheme, fit_image, output_names, write_outputs
 
     images = list(images or [])
     if image is not None:
         if images:
             raise InputError("give the photo either as IMAGE or as --image, not both")
+        if image_size is not None:
+            raise InputError("give --image IMAGE or --image-size W H, not both (the photo has its own size)")
         images = [image]
     if landmarks is None and image_size is not None:
         raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
@@ -321,6 +338,10 @@ def fit(
         raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     m = load_model(model)
+    try:
+        get_scheme(scheme, m)  # an unknown --scheme is an error also when it is not used (detection)
+    except InputError as exc:
+        raise InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
     out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
     if gltf and out_dir is None:
         raise InputError("--gltf writes NAME_face{k}.morph.glb: give the folder with -o DIR")
@@ -328,20 +349,20 @@ def fit(
         check_output_dir(out_dir)  # an unwritable folder: one line, nothing done (exit 2)
 
     max_px = _max_pixels(max_pixels)
-    detector = None
+    detector = _detection(detector_name, upsample, cnn, min_score, detect_scale) if landmarks is None else None
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)} if landmarks is None else {}
     inputs: list = images if images else [None]
-    names = output_names([Path(p).stem if p is not None else "landmarks" for p in inputs])
+    # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
+    names = output_names([Path(p if p is not None else landmarks or "landmarks").stem for p in inputs])
     results: list[dict] = []
     n_ok = n_failed = 0
     for path, (name, note) in zip(inputs, names, strict=True):  # one iteration per photo
         source = path if path is not None else landmarks
-        entry: dict = {"image": None if path is None else str(path), "faces": []}
+        entry: dict = {"image": None if path is None else stored_path(path), "faces": []}
+        notes = {"notes": [note]} if note is not None and out_dir is not None else {}
         try:
-            if note is not None and out_dir is not None:
+            if notes:
                 _warning(f"{source}: {note}")
-            if landmarks is None and detector is None:
-                detector = make_detector(detector_name, upsample=upsample, cnn=cnn, detect_scale=detect_scale)
             res = fit_image(path, detector, landmarks=landmarks, scheme=scheme, all_faces=all_faces,
                             model=m, options=options, image_size=image_size, min_score=min_score,
                             max_pixels=max_px)
@@ -350,9 +371,8 @@ def fit(
                 hint = _NO_FACE_HINTS.get(detector_name, "")
                 raise InputError(f"no face found{low}{hint}", path)
             _check_faces(source, res.faces)
-            entry = (write_outputs(res, out_dir, name=name, model=m, gltf=gltf) if out_dir is not None
-                     else res.to_dict())
-            entry.update(used)
+            entry = (write_outputs(res, out_dir, name=name, model=m, gltf=gltf, extra={**used, **notes})
+                     if out_dir is not None else {**res.to_dict(), **used})
             n_ok += 1
             if not json_out:
                 _echo(f"{source}: {len(res.faces)} of "
@@ -366,9 +386,9 @@ def fit(
         except Exception as exc:  # noqa: BLE001 - reported against this input; the batch goes on
             n_failed += 1
             _error(_input_error(source, exc))
+            entry.update(used)
+            entry.update(notes)
             entry["error"] = str(exc)
-        if note is not None and out_dir is not None:
-            entry["notes"] = [note]
         results.append(entry)
     if json_out:
         _print_json(results[0] if len(results) == 1 else {"images": results})
@@ -398,7 +418,7 @@ def track(
     ),
     smooth: float | None = typer.Option(
         None, "--smooth",
-        help="Exponential smoothing of the action parameters, factor in (0, 1] (1 = none).",
+        help="Exponential smoothing of the action parameters, factor in (0, 1] (default 1 = none).",
     ),
     settle_frames: int = typer.Option(
         10, "--settle-frames",
@@ -452,7 +472,7 @@ def track(
     """Fit every frame of videos; write a per-frame table and an overlay video."""
     from candidefit.model.lookup import load_model
     from candidefit.photo.live import open_source, pose_line, source_name
-    from candidefit.photo.pipeline import check_output_dir, detector_scheme, make_detector, output_names, track_video
+    from candidefit.photo.pipeline import check_output_dir, detector_scheme, output_names, track_video
     from candidefit.util.signals import Interrupted
 
     if source is not None and videos:
@@ -468,20 +488,18 @@ def track(
     m = load_model(model)
     check_output_dir(output)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
-    detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn,
-                             detect_scale=detect_scale)  # bad settings: exit 2
+    detector = _detection(detector_name, upsample, cnn, min_score, detect_scale, tracking=True)  # bad settings: exit 2
     summaries, n_ok, n_failed = [], 0, 0
     names = output_names([Path(v).stem for v in videos])
     for k, (video, (name, note)) in enumerate(zip(videos, names, strict=True)):  # one iteration per video
-        entry: dict = {"video": str(video), **used}
+        entry: dict = {"video": stored_path(video), **used}
         try:
             if note is not None:
                 _warning(f"{video}: {note}")
                 entry["notes"] = [note]
             counts: Counter = Counter()
             if k:  # a fresh tracker for every video
-                detector = make_detector(detector_name, tracking=True, upsample=upsample, cnn=cnn,
-                                         detect_scale=detect_scale)
+                detector = _detection(detector_name, upsample, cnn, min_score, detect_scale, tracking=True)
             on_frame = _warning_counter(counts)
             if source is not None and not json_out:  # live: one line per frame instead of the bar
                 count = on_frame
@@ -496,8 +514,9 @@ def track(
                                   progress=bar if progress and not json_out and source is None else None,
                                   max_frames=max_frames, min_score=min_score, name=name, detect_every=detect_every,
                                   on_frame=on_frame, frames=None if source is None else open_source(source),
-                                  columns=columns, openface=openface, gltf=gltf)
-            entry.update(res.summary())
+                                  columns=columns, openface=openface, gltf=gltf,
+                                  manifest={**used, **({"notes": entry["notes"]} if "notes" in entry else {})})
+            entry.update(_track_entry(res))
             if counts:
                 _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
                          + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
@@ -527,6 +546,22 @@ def track(
     code = _exit_status(n_ok, n_failed)
     if code:
         raise typer.Exit(code)
+
+
+def _track_entry(res) -> dict:
+    """A tracked video's summary as its manifest ``NAME_track.json`` has it: the files under
+    ``outputs`` (with ``files``, the listing, when the manifest was written)."""
+    d = res.summary()
+    files = d.pop("files")
+    d["outputs"] = files
+    if files.get("json"):
+        import json
+
+        try:
+            d["outputs"] = json.loads(Path(files["json"]).read_text(encoding="utf-8"))["outputs"]
+        except (OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
+            pass
+    return d
 
 
 def find_demo_images() -> Path:
@@ -560,37 +595,46 @@ def demo(
         help="Folder of the demo photos (default ../shared/images).",
     ),
     method: str = MethodOpt,
+    lambda_t: float | None = LambdaOpt,
+    prior: str | None = PriorOpt,
+    lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
-    max_pixels: int | None = MaxPixelsOpt,
+    focal_length: float | None = FocalOpt,
+    contour: str = ContourOpt,
+    upsample: int | None = UpsampleOpt,
+    cnn: bool = CnnOpt,
+    detect_scale: str = DetectScaleOpt,
     detector_name: str = DetectorOpt,
+    min_score: float | None = MinScoreOpt,
+    max_pixels: int | None = MaxPixelsOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
     """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
     from candidefit.model.lookup import load_model
-    from candidefit.photo.pipeline import check_output_dir, detector_scheme, fit_image, make_detector, write_outputs
+    from candidefit.photo.pipeline import check_output_dir, detector_scheme, fit_image, write_outputs
 
     folder = images_dir if images_dir is not None else find_demo_images()
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
         raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
-    options = _options({"method": method, "camera": camera})
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
     check_output_dir(output)
-    detector = make_detector(detector_name)
+    detector = _detection(detector_name, upsample, cnn, min_score, detect_scale)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
     rows, entries, n_ok, n_failed = [], [], 0, 0
     for name in names:  # four photos
         path = folder / name
         try:
             t = time.perf_counter()
-            res = fit_image(path, detector, model=m, options=options, max_pixels=max_px)  # the default pick
+            res = fit_image(path, detector, model=m, options=options, max_pixels=max_px,  # the default pick
+                            min_score=min_score)
             if not res.faces:
                 raise InputError("no face found", path)
             _check_faces(path, res.faces)
-            entry = write_outputs(res, output, model=m)
-            entry.update(used)
+            entry = write_outputs(res, output, model=m, extra=used)
             r = res.faces[0].result
             rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,
                          time.perf_counter() - t))
@@ -599,7 +643,7 @@ def demo(
         except Exception as exc:  # noqa: BLE001 - reported against this photo; the others go on
             n_failed += 1
             _error(_input_error(path, exc))
-            entries.append({"image": str(path), "faces": [], "error": str(exc)})
+            entries.append({"image": stored_path(path), "faces": [], **used, "error": str(exc)})
     if json_out:
         _print_json({"output": str(output), **used, "images": entries})
     else:
@@ -613,7 +657,8 @@ def demo(
             ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
             table.add_row(name, str(n), ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
         Console().print(table)
-        _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
+        if n_ok:  # only when something was written
+            _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
     code = _exit_status(n_ok, n_failed)
     if code:
         raise typer.Exit(code)

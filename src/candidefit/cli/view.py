@@ -25,16 +25,17 @@ def view(
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
                                "Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
-    face: int = typer.Option(0, "--face", help="Which face of a photo result (0: the picked face)."),
-    image: int = typer.Option(0, "--image", help="Which photo of a fit --json output of several photos "
+    face: int = typer.Option(0, "--face", min=0, help="Which face of a photo result (0: the picked face)."),
+    image: int = typer.Option(0, "--image", min=0, help="Which photo of a fit --json output of several photos "
                               "({\"images\": [...]}; 0: the first)."),
     background: Path | None = typer.Option(None, "--background",
                                            help="Photo or video (first frame) under the mesh, instead of the "
                                            "one the result or the track's manifest names."),
     model: Path | None = ModelOpt,
 ):
-    """Write one self-contained HTML viewer of a fit or a track (mesh over the photo and alone,
-    unit sliders, frames)."""
+    """Write one self-contained HTML viewer of a fit or a track.
+
+    The page shows the mesh over the photo and alone, with unit sliders and the frames of a track."""
     from candidefit.model.lookup import load_model
     from candidefit.view.page import render_page, write_page
     from candidefit.view.scene import load_scene

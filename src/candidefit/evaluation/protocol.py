@@ -222,9 +222,13 @@ class EvaluationConfig:
         for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
+        from candidefit.fit.subsets import check_lambda_c
+
         for name, v in (("lambda_c", self.lambda_c),) + tuple(("lambda_c_sweep", x) for x in self.lambda_c_sweep):
-            if not (math.isfinite(v) and 0.0 < v < 1.0):
-                raise InputError(f"{name} must be strictly between 0 and 1, got {v}", param=name)
+            try:
+                check_lambda_c(v)  # the one check of λ_c, in (0, 1] as for fit and subsets
+            except InputError as exc:
+                raise InputError(exc.message.replace("lambda_c", name, 1), param=name) from None
         for v in self.noise_sweep:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
@@ -425,7 +429,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
     """The real faces of a folder: the ``annotated`` group, then the ``dlib`` group.
 
-    Every file whose name ends in one of :data:`IMAGE_EXTENSIONS` is read (sorted by name).
+    Every file whose name ends in one of :data:`IMAGE_EXTENSIONS` is read (sorted by name), but
+    candidefit's own outputs (``NAME_overlay.png``, :data:`candidefit.photo.pipeline.OUTPUT_IMAGE_SUFFIXES`).
     Its ``.pts`` annotation, if there is one, gives a face of group ``annotated`` named by the
     file (``einstein.jpg``); every face the detector finds gives a face of group ``dlib`` named
     ``einstein.jpg#0``, ``#1``, ... (largest box first).
@@ -450,7 +455,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     Raises
     ------
     InputError
-        A malformed ``.pts`` (from :func:`candidefit.io.landmarks.read_landmarks`), or no face at all.
+        A malformed ``.pts`` (from :func:`candidefit.io.landmarks.read_landmarks`), or no annotated photo.
     """
     import warnings
 
@@ -469,6 +474,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     from importlib.util import find_spec
 
     from candidefit.photo.imaging import read_image
+    from candidefit.photo.pipeline import OUTPUT_IMAGE_SUFFIXES
 
     can_read = find_spec("cv2") is not None  # without OpenCV: annotations only, no image sizes
     if detector is not None and not can_read:
@@ -476,7 +482,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
         detector = None
     annotated, detected = [], []
     for img in sorted(Path(images).iterdir()):
-        if img.suffix.lower() not in IMAGE_EXTENSIONS or not img.is_file():
+        if img.suffix.lower() not in IMAGE_EXTENSIONS or img.name.endswith(OUTPUT_IMAGE_SUFFIXES) \
+                or not img.is_file():
             continue
         pts = img.with_suffix(".pts")
         image = None
@@ -499,11 +506,10 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
             for k, det in enumerate(found):
                 detected.append(RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size,
                                          "dlib", str(img)))
-    faces = annotated + detected
-    if not faces:
-        raise InputError("images: no image with a .pts annotation beside it and no detected face", images,
-                         param="images")
-    return faces
+    if not annotated:
+        raise InputError("images: no annotated photo in the folder (an image with its .pts annotation beside it)",
+                         images, param="images")
+    return annotated + detected
 
 
 # ------------------------------------------------------------------------------------------

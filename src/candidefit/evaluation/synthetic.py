@@ -142,7 +142,7 @@ class SyntheticConfig:
         if self.active_action_units is not None and self.active_action_units < 0:
             raise InputError(f"active_action_units must be >= 0 or None, got {self.active_action_units}")
         if self.jaw not in JAW_MODES:
-            raise InputError(f"jaw must be one of {', '.join(JAW_MODES)}, got {self.jaw!r}")
+            raise InputError(f"jaw must be one of {', '.join(JAW_MODES)}, got {self.jaw!r}", param="jaw")
         if self.max_resample < 0:
             raise InputError(f"max_resample must be >= 0, got {self.max_resample}")
         return self

@@ -188,7 +188,9 @@ def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.
     from candidefit.photo.imaging import read_image
 
     if isinstance(image, (str, Path)):
-        return read_image(image, max_pixels), str(image)
+        from candidefit.util.paths import stored_path
+
+        return read_image(image, max_pixels), stored_path(image)
     img = np.asarray(image)
     if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))) \
             or min(img.shape[:2]) < 1:
@@ -486,10 +488,14 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
 
 _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb))"
 
+#: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
+#: also holds outputs skips them as inputs (``evaluate --data real --images DIR``).
+OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
+
 
 def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
-                  overlay: bool = True, gltf: bool = False) -> dict[str, Any]:
+                  overlay: bool = True, gltf: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set
     (and ``NAME_face{k}.morph.glb`` with ``gltf``).
 
@@ -519,6 +525,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         the node transform (:meth:`candidefit.fit.result.FitResult.gltf_bytes`; ``model``
         default :func:`candidefit.model.lookup.load_model`), also for a face without a head pose
         (then in model coordinates).
+    extra : dict, optional
+        Keys added to the JSON object (the command line's ``detector``, ``scheme``, ``notes``).
 
     Returns
     -------
@@ -564,7 +572,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                 _write_bytes(files.temp(fname), r.mesh_bytes(ext, path=out_dir / fname),
                              out_dir / fname)
                 outputs["meshes"].append(str(out_dir / fname))
-        d = fit.to_dict()
+        d = {**fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()
         d["outputs"] = outputs
         files.commit(d)
@@ -1248,6 +1256,7 @@ def track_video(
     columns: str = "long",
     openface: bool = False,
     gltf: bool = False,
+    manifest: dict[str, Any] | None = None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -1316,6 +1325,9 @@ def track_video(
         Also write ``NAME_track.glb``, the units as morph targets with one keyframe per frame
         (:meth:`TrackResult.gltf_bytes`; skipped with a warning when no frame has a face or the
         time stamps do not increase).
+    manifest : dict, optional
+        Keys written into ``NAME_track.json`` after ``video`` (the command line's ``detector``
+        and ``scheme``).
 
     Returns
     -------
@@ -1428,13 +1440,13 @@ def track_video(
                  "model_fingerprint": model.fingerprint}
         try:
             return _commit_track(fset, writer, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
-                                 interrupted, extra, exports)
+                                 interrupted, extra, exports, manifest)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or fset.committed:
                 raise
             fset.discard()
             return _commit_track(fset, None, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
-                                 getattr(exc, "signum", int(signal.SIGINT)), extra, exports)
+                                 getattr(exc, "signum", int(signal.SIGINT)), extra, exports, manifest)
         finally:
             fset.discard()
 
@@ -1532,7 +1544,8 @@ class _TrackExports:
 
 def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, columns: list,
                   shape: np.ndarray | None, wlist: list, rejected: list, interrupted: int | None,
-                  extra: dict | None = None, exports: _TrackExports | None = None) -> TrackResult:
+                  extra: dict | None = None, exports: _TrackExports | None = None,
+                  extra_keys: dict | None = None) -> TrackResult:
     """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
     ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
     or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
@@ -1560,7 +1573,9 @@ def _commit_track(fset: FileSet, writer, video: Path, stem: str, rows: list, col
         files["json"] = str(out_dir / target.manifest)
         result = TrackResult(rows, columns, shape, files, _track_warnings(wlist, rejected, rows) + export_warnings,
                              rejected, complete=not partial, interrupted=interrupted, **(extra or {}))
-        doc = {"video": str(video), **result.summary()}
+        from candidefit.util.paths import stored_path
+
+        doc = {"video": stored_path(video), **(extra_keys or {}), **result.summary()}
         doc.pop("files")
         doc["outputs"] = {**files, "files": target.listing()}
         target.commit(doc)
@@ -1583,7 +1598,7 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
 
 # --------------------------------------------------------------------------- detectors (--detector)
 
-__all__ += ["DETECTOR_NAMES", "detector_scheme", "make_detector"]
+__all__ += ["DETECTOR_NAMES", "detector_scheme", "make_detector", "OUTPUT_IMAGE_SUFFIXES"]
 
 
 def _dlib_detector(tracking: bool, upsample: int | None, cnn: bool, detect_scale: str | float):

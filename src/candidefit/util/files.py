@@ -71,13 +71,18 @@ def file_kind(mode: int) -> str:
     return next((name for test, name in _KINDS if test(mode)), "not a regular file")
 
 
+def _article(word: str) -> str:
+    """``'an'`` before a vowel (``an image file``), else ``'a'``."""
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
 def _size_text(n: int) -> str:
     return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n} bytes"
 
 
 def _check_stat(st: os.stat_result, path: Path, max_bytes: int | None, what: str) -> None:
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"is {file_kind(st.st_mode)}, not a {what} file", path)
+        raise InputError(f"is {file_kind(st.st_mode)}, not {_article(what)} {what} file", path)
     if max_bytes is not None and st.st_size > max_bytes:
         raise InputError(f"{what} file too large: {_size_text(st.st_size)} (the limit is "
                          f"{_size_text(max_bytes)})", path)

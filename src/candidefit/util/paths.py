@@ -12,13 +12,33 @@ from pathlib import Path
 
 from candidefit.errors import InputError
 
-__all__ = ["shared_dir", "shown_path", "opencv_path"]
+__all__ = ["shared_dir", "shown_path", "opencv_path", "stored_path"]
 
 
 def shared_dir() -> Path:
     """``../shared`` relative to the repository root (``src/candidefit/util/paths.py`` → root is
     ``parents[3]``): the model, the landmark table, the demo photos and the eos files."""
     return Path(__file__).resolve().parents[3].parent / "shared"
+
+
+def stored_path(path: str | Path) -> str:
+    """The path to record in a result file: absolute (``..`` resolved, symbolic links kept) when it
+    names an existing file, so that the file is found again from another folder; else as given
+    (a camera, a URL).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    str
+    """
+    p = Path(path)
+    try:
+        return os.path.abspath(p) if p.exists() else str(path)
+    except (OSError, RuntimeError):  # a symlink loop, a path the OS refuses
+        return str(path)
 
 
 # --------------------------------------------------------------------------- reading input files

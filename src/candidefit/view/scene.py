@@ -218,7 +218,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
 
     path = Path(path)
     try:
-        doc = json.loads(_read_text(path, "result file"))
+        doc = json.loads(_read_text(path, "result"))
     except json.JSONDecodeError as exc:
         raise InputError(f"not JSON: {exc.msg}", path, exc.lineno) from None
     if isinstance(doc, Mapping):

@@ -1,0 +1,248 @@
+"""What a new user met on a fresh clone, through the real command line (``candidefit.cli.app.main``
+in-process): demo's fitting options, output names of landmark files, absolute input paths, option
+errors once and naming their flag, the same keys in the written JSON and on stdout, the help texts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from candidefit.cli.app import main
+
+
+def _errors(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith("candidefit: error: ")]
+
+
+def _run(capsys, args) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def small_photo(shared_dir, tmp_path_factory) -> Path:
+    """obama.jpg cropped and halved (fast to detect)."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.imaging import read_image, write_image
+
+    img = read_image(shared_dir / "images" / "obama.jpg")[60:520, 240:760]
+    path = tmp_path_factory.mktemp("photo") / "face.png"
+    return write_image(path, cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+
+
+# --- demo -----------------------------------------------------------------------------------
+
+def test_demo_takes_the_shared_fitting_options(small_photo, tmp_path, capsys):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "obama.jpg").symlink_to(small_photo)
+    code, out, err = _run(capsys, ["demo", "-o", tmp_path / "dm", "--images", folder, "--json", "--lambda", 3,
+                                   "--contour", "fixed", "--lambda-c", 0.5, "--min-score", 0.0, "--upsample", 1])
+    assert code == 0, err
+    d = json.loads(out)
+    face = d["images"][0]["faces"][0]
+    assert face["lambda_t"] == 3 and face["lambda_c"] == 0.5
+    written = json.loads((tmp_path / "dm" / "obama.json").read_text())
+    assert written["detector"] == "dlib" and written["scheme"] == "ibug68"
+    assert written["image"] == str(folder / "obama.jpg")  # absolute (the folder is)
+
+
+def test_demo_says_where_the_outputs_are_only_when_written(small_photo, tmp_path, capsys):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "obama.jpg").symlink_to(small_photo)
+    code, out, err = _run(capsys, ["demo", "-o", tmp_path / "dm", "--images", folder, "--max-pixels", 1000])
+    assert code == 2 and len(_errors(err)) == 1 and "--max-pixels" in err
+    assert "overlays and JSON in" not in out
+    code, out, err = _run(capsys, ["demo", "-o", tmp_path / "dm", "--images", folder, "--method", "A6-WP"])
+    assert code == 0 and f"overlays and JSON in {tmp_path / 'dm'}/" in out
+
+
+# --- fit ------------------------------------------------------------------------------------
+
+def test_landmark_outputs_are_named_after_the_landmarks_file(shared_dir, tmp_path, capsys):
+    src = shared_dir / "images" / "einstein.pts"
+    other = tmp_path / "second.pts"
+    other.write_bytes(src.read_bytes())
+    out = tmp_path / "out"
+    for pts in (src, other):
+        code, _, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 817, 1024, "-o", out,
+                                     "--method", "A6-WP"])
+        assert code == 0, err
+    assert (out / "einstein.json").is_file() and (out / "second.json").is_file()
+    assert not (out / "landmarks.json").exists()
+    assert json.loads((out / "second.json").read_text())["outputs"]["name"] == "second"
+
+
+def test_photo_path_is_stored_absolute_and_view_finds_it_from_elsewhere(small_photo, tmp_path, capsys,
+                                                                        monkeypatch):
+    work = tmp_path / "work"
+    (work / "imgs").mkdir(parents=True)
+    (work / "imgs" / "face.png").symlink_to(small_photo)
+    monkeypatch.chdir(work)
+    code, out, err = _run(capsys, ["fit", Path("imgs") / "face.png", "-o", "out", "--json", "--method", "A6-WP"])
+    assert code == 0, err
+    written = json.loads((work / "out" / "face.json").read_text())
+    assert written["image"] == str(work / "imgs" / "face.png") == json.loads(out)["image"]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    pytest.importorskip("cv2")
+    code, _, err = _run(capsys, ["view", work / "out" / "face.json", "-o", "page.html"])
+    assert code == 0 and "was not found" not in err and "photo)" in err, err
+
+
+def test_fit_json_on_stdout_has_the_keys_of_the_written_file(small_photo, tmp_path, capsys):
+    code, out, err = _run(capsys, ["fit", small_photo, "-o", tmp_path, "--json", "--method", "A6-WP"])
+    assert code == 0, err
+    printed, written = json.loads(out), json.loads((tmp_path / "face.json").read_text())
+    assert printed == written and written["detector"] == "dlib" and written["scheme"] == "ibug68"
+
+
+def test_track_json_on_stdout_has_the_keys_of_the_manifest(small_photo, tmp_path, capsys):
+    import numpy as np
+
+    from candidefit.photo.imaging import VideoOverlayWriter, read_image
+
+    img = read_image(small_photo)
+    clip = tmp_path / "clip.avi"
+    with VideoOverlayWriter(clip, fps=10) as w:
+        for k in range(2):
+            w.write(np.roll(img, 2 * k, axis=1))
+    code, out, err = _run(capsys, ["track", clip, "-o", tmp_path / "t", "--json", "--method", "A6-WP",
+                                   "--no-video", "--no-progress"])
+    assert code == 0, err
+    printed, written = json.loads(out), json.loads((tmp_path / "t" / "clip_track.json").read_text())
+    assert set(printed) == set(written) and "files" not in printed
+    assert printed["outputs"] == written["outputs"] and written["outputs"]["files"]
+    assert written["detector"] == "dlib" and written["scheme"] == "ibug68" and written["video"] == str(clip)
+
+
+@pytest.mark.parametrize("args, flag", [
+    (["--upsample", 9], "--upsample must be an integer from 0 to 4"),
+    (["--min-score", "nan"], "--min-score must be a finite number"),
+    (["--detector", "bogus"], "--detector must be one of dlib, mediapipe"),
+    (["--scheme", "bogus"], "--scheme: unknown landmark scheme 'bogus'"),
+])
+def test_an_option_error_is_one_line_before_any_input(small_photo, tmp_path, capsys, args, flag):
+    code, out, err = _run(capsys, ["fit", small_photo, tmp_path / "nosuch.jpg", "-o", tmp_path, *args])
+    assert code == 2 and out == ""
+    assert err.splitlines() == [f"candidefit: error: {err.splitlines()[0].split(': ', 2)[2]}"]
+    assert flag in err and "nosuch" not in err and str(small_photo) not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_landmarks_with_both_image_and_image_size_is_refused(shared_dir, tmp_path, capsys):
+    images = shared_dir / "images"
+    code, _, err = _run(capsys, ["fit", "--landmarks", images / "einstein.pts", "--image", images / "einstein.jpg",
+                                 "--image-size", 3, 4, "-o", tmp_path])
+    assert code == 2 and len(err.splitlines()) == 1 and "--image IMAGE or --image-size W H, not both" in err
+
+
+def test_a_folder_is_not_an_image_file(tmp_path, capsys):
+    pytest.importorskip("dlib")
+    code, _, err = _run(capsys, ["fit", tmp_path, "-o", tmp_path / "out"])
+    assert code == 2 and err == f"candidefit: error: {tmp_path}: is a directory, not an image file\n"
+
+
+# --- view, evaluate, subsets, info --------------------------------------------------------------
+
+def test_view_refuses_a_negative_face_and_names_a_missing_file(tmp_path, capsys):
+    code, _, err = _run(capsys, ["view", tmp_path / "nosuch.json"])
+    assert code == 2 and err == f"candidefit: error: {tmp_path / 'nosuch.json'}: result file not found\n"
+    (tmp_path / "r.json").write_text("{}")
+    code, _, err = _run(capsys, ["view", tmp_path / "r.json", "--face", -1])
+    assert code == 2 and len(_errors(err)) == 1 and "--face" in err and not (tmp_path / "r.html").exists()
+
+
+def test_lambda_c_one_is_accepted_everywhere_and_jaw_errors_name_the_flag(capsys):
+    from candidefit.errors import InputError
+    from candidefit.evaluation.protocol import EvaluationConfig
+
+    EvaluationConfig(lambda_c=1.0).validated()  # as fit and subsets: (0, 1]
+    with pytest.raises(InputError, match=r"lambda_c_sweep must be in \(0, 1\], got 1.5"):
+        EvaluationConfig(lambda_c_sweep=(0.3, 1.5)).validated()
+    code, out, err = _run(capsys, ["subsets", "--lambda-c", 1, "--json"])
+    assert code == 0 and json.loads(out)["lambda_c"] == 1.0
+    code, _, err = _run(capsys, ["evaluate", "--jaw", "bogus", "--trials", 1])
+    assert code == 2 and err == "candidefit: error: --jaw must be one of silhouette, vertices, got 'bogus'\n"
+
+
+def test_evaluate_real_skips_its_own_outputs_and_needs_an_annotated_photo(shared_dir, tmp_path, capsys):
+    pytest.importorskip("cv2")
+    from candidefit.evaluation.protocol import real_faces
+    from candidefit.fit.schemes import get_scheme
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for name in ("einstein.jpg", "einstein.pts"):
+        (folder / name).symlink_to(shared_dir / "images" / name)
+    (folder / "einstein_overlay.png").write_bytes(b"not read: candidefit's own output")
+    warned: list[str] = []
+    faces = real_faces(folder, get_scheme("ibug68"), None, warn=warned.append)
+    assert [f.name for f in faces] == ["einstein.jpg"] and warned == []
+    only_photo = tmp_path / "only"
+    only_photo.mkdir()
+    (only_photo / "einstein.jpg").symlink_to(shared_dir / "images" / "einstein.jpg")
+    (only_photo / "einstein_overlay.png").symlink_to(shared_dir / "images" / "einstein.jpg")
+    code, out, err = _run(capsys, ["evaluate", "--data", "real", "--images", only_photo, "--no-detect", "--json"])
+    assert code == 2 and out == "" and err.splitlines() == [
+        f"candidefit: error: {only_photo}: --images: no annotated photo in the folder (an image with its .pts "
+        "annotation beside it)"]
+
+
+def test_subsets_json_lists_the_estimable_units_beside_their_counts(model, capsys):
+    code, out, _ = _run(capsys, ["subsets", "--landmarks", "ibug68", "--json"])
+    d = json.loads(out)
+    assert code == 0 and d["estimable_animation_units"] == len(d["estimable_animation_unit_names"]) == 52
+    assert d["estimable_shape_units"] == len(d["estimable_shape_unit_names"]) == 13
+    names = set(d["estimable_animation_unit_names"]) | set(d["non_estimable_animation_units"])
+    assert names == set(model.animation_unit_names)
+
+
+def test_info_lists_the_animation_units_by_name(model, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "5000")
+    code, out, _ = _run(capsys, ["info"])
+    assert code == 0 and all(name in out for name in model.animation_unit_names)
+
+
+# --- batch ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("content", [None, "", "a,b\n1,2\n"], ids=["missing", "empty-csv", "wrong-header"])
+def test_batch_refuses_inputs_with_nothing_to_fit_before_the_cluster(tmp_path, capsys, content):
+    pytest.importorskip("distributed")
+    src = tmp_path / ("nosuch.jpg" if content is None else "table.csv")
+    if content is not None:
+        src.write_text(content)
+    code, out, err = _run(capsys, ["batch", src, "-o", tmp_path / "B", "--workers", 1, "--no-progress"])
+    assert code == 2 and out == "" and len(err.splitlines()) == 1 and err.startswith(f"candidefit: error: {src}")
+    assert "cluster" not in err and not (tmp_path / "B").exists()
+
+
+# --- help -----------------------------------------------------------------------------------
+
+def test_help_texts(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "400")
+    monkeypatch.setenv("TERM", "dumb")
+    _, top, _ = _run(capsys, ["--help"])
+    assert "issue #4" not in top and "<bool>" not in top
+    for line in ("bench     Time every fitting method: CPU and wall time per fit on seeded synthetic faces.",
+                 "view      Write one self-contained HTML viewer of a fit or a track."):
+        assert line in top
+    _, fit, _ = _run(capsys, ["fit", "--help"])
+    assert "pip install 'candidefit[mediapipe]'" in fit and "'candidefit model path'" in fit
+    assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all or a CSV file" in fit
+    assert not any(p in fit for p in ("<bool>", "<list[Path]>", "<float>", "<path>", "<int,int>"))
+    assert "INT INT" in fit and "FLOAT" in fit
+    _, track, _ = _run(capsys, ["track", "--help"])
+    assert "--all-faces" not in track and "(default 1 = none)" in track
+    _, demo, _ = _run(capsys, ["demo", "--help"])
+    assert all(flag in demo for flag in ("--lambda ", "--contour", "--focal-length", "--upsample", "--cnn",
+                                         "--min-score", "--prior", "--lambda-c"))
+    for cmd in (["batch", "--help"], ["subsets", "--help"]):
+        _, text, _ = _run(capsys, cmd)
+        assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all" in text
