@@ -242,7 +242,7 @@ def test_help_texts(capsys, monkeypatch):
     assert "--all-faces" not in track and "(default 1 = none)" in track
     _, demo, _ = _run(capsys, ["demo", "--help"])
     assert all(flag in demo for flag in ("--lambda ", "--contour", "--focal-length", "--upsample", "--cnn",
-                                         "--min-score", "--prior", "--lambda-c"))
+                                         "--min-score", "--prior", "--lambda-c", "--detect-scale"))
     for cmd in (["batch", "--help"], ["subsets", "--help"]):
         _, text, _ = _run(capsys, cmd)
         assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all" in text

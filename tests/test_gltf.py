@@ -330,9 +330,9 @@ def test_cli_fit_gltf(shared_dir, model_path, tmp_path, capsys):
     r = CliRunner().invoke(app, ["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "-o", str(tmp_path),
                                  "--gltf", "--model", str(model_path)])
     assert r.exit_code == 0, r.output
-    glb = tmp_path / "landmarks_face0.morph.glb"
+    glb = tmp_path / "image_0010_face0.morph.glb"  # named after the landmarks file
     assert str(glb) in r.stdout
-    doc = json.loads((tmp_path / "landmarks.json").read_text())
+    doc = json.loads((tmp_path / "image_0010.json").read_text())
     assert doc["outputs"]["gltf"] == [str(glb)]
     c = read_glb(glb)
     a = np.array([doc["faces"][0]["animation"][u] for u in c.unit_names])

@@ -245,7 +245,7 @@ def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
     res = CliRunner().invoke(app, ["fit", "--landmarks", str(pts), "--image-size", "817", "1024",
                                    "-o", str(tmp_path)])
     assert res.exit_code == 0, res.output
-    saved = json.loads((tmp_path / "landmarks.json").read_text())  # no image: named "landmarks"
+    saved = json.loads((tmp_path / "einstein.json").read_text())  # no image: named after the landmarks file
     r = FitResult.from_dict(saved, model)
     face = saved["faces"][0]
     assert r.to_dict() == {k: face[k] for k in r.to_dict()}
@@ -254,7 +254,7 @@ def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
     # the mesh written beside it is the reloaded result's camera-coordinate mesh
     from candidefit.io.mesh import read_mesh
 
-    obj = read_mesh(tmp_path / "landmarks_face0.obj")
+    obj = read_mesh(tmp_path / "einstein_face0.obj")
     np.testing.assert_allclose(obj.vertices, r.camera_vertices(), rtol=0, atol=1e-9)
     np.testing.assert_array_equal(obj.faces, model.triangles)
 
