@@ -246,3 +246,31 @@ def test_help_texts(capsys, monkeypatch):
     for cmd in (["batch", "--help"], ["subsets", "--help"]):
         _, text, _ = _run(capsys, cmd)
         assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all" in text
+
+
+# --- the shape ridge and the hinge weight on the command line ---------------------------------
+
+def test_fit_takes_the_shape_ridge_and_hinge_weight(shared_dir, tmp_path, capsys):
+    """``--lambda-s`` shrinks the shape parameters (λ_s·Σ(d_j·s_j)² in the cost); ``--hinge-weight``
+    reaches FitOptions.prior_hinge_weight; the MUCT setting equals SHAPE_RIDGE_SETTING in the library."""
+    import numpy as np
+
+    from candidefit import fit_landmarks, load_model, read_landmarks
+    from candidefit.fit.options import SHAPE_RIDGE_SETTING
+
+    pts = shared_dir / "images" / "einstein.pts"
+    base = ["fit", "--landmarks", pts, "--image-size", 817, 1024, "--json"]
+    code, out, _ = _run(capsys, base)
+    assert code == 0
+    free = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
+    code, out, _ = _run(capsys, [*base, "--prior", "normals-hinge", "--hinge-weight", 10, "--lambda", 4.5,
+                                 "--lambda-s", 1500])
+    assert code == 0
+    ridge = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
+    assert np.linalg.norm(ridge) < 0.8 * np.linalg.norm(free)
+    lib = fit_landmarks(read_landmarks(pts), "ibug68", load_model(), image_size=(817, 1024), **SHAPE_RIDGE_SETTING)
+    np.testing.assert_allclose(ridge, lib.shape, rtol=1e-9, atol=1e-12)
+    for flag, value in (("--lambda-s", "-1"), ("--hinge-weight", "nan")):
+        code, _, err = _run(capsys, [*base, flag, value])
+        assert code == 2
+        assert _errors(err) and _errors(err)[0].startswith(f"candidefit: error: {flag} must be")

@@ -24,8 +24,10 @@ from candidefit.cli.photo import (
     ContourOpt,
     DetectorOpt,
     FocalOpt,
+    HingeOpt,
     LambdaCOpt,
     LambdaOpt,
+    LambdaSOpt,
     MaxPixelsOpt,
     MethodOpt,
     MinScoreOpt,
@@ -91,6 +93,8 @@ def batch(
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
+    lambda_s: float | None = LambdaSOpt,
+    hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
     focal_length: float | None = FocalOpt,
@@ -107,7 +111,8 @@ def batch(
     from candidefit.batch import DetectorSpec, run
     from candidefit.model.lookup import load_model
 
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
+                                       hinge_weight))
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
     with _items_bar(progress and not json_out) as bar, _flags():

@@ -57,6 +57,11 @@ MethodOpt = typer.Option(
 LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (default 10).")
 PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, "
                         "area-normals or turn-hinge (docs/estimator.md).")
+LambdaSOpt = typer.Option(None, "--lambda-s", help="Weight λ_s of the ridge on the shape parameters (default 0; "
+                          "with --prior normals-hinge --hinge-weight 10 --lambda 4.5 --lambda-s 1500: the MUCT "
+                          "setting of docs/estimator.md).")
+HingeOpt = typer.Option(None, "--hinge-weight",
+                        help="Weight β of the fold penalty of --prior normals-hinge (default 100).")
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
 CameraOpt = typer.Option(None, "--camera", help="Camera: projective, pinhole or weak (default: the method's).")
 FocalOpt = typer.Option(None, "--focal-length", help="Pinhole focal length in pixels (default: estimated).")
@@ -205,8 +210,13 @@ def _max_pixels(value: int | None) -> int:
     return value
 
 
-def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None) -> dict:
+def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None, lambda_s=None,
+                hinge_weight=None) -> dict:
     kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
+    if lambda_s is not None:
+        kw["lambda_s"] = lambda_s
+    if hinge_weight is not None:
+        kw["prior_hinge_weight"] = hinge_weight
     if prior is not None:
         kw["prior"] = prior
     if lambda_t is not None:
@@ -297,6 +307,8 @@ def fit(
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
+    lambda_s: float | None = LambdaSOpt,
+    hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
     focal_length: float | None = FocalOpt,
@@ -336,7 +348,8 @@ def fit(
         raise InputError("give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H")
     if landmarks is not None and not images and image_size is None:
         raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
+                                       hinge_weight))
     m = load_model(model)
     try:
         get_scheme(scheme, m)  # an unknown --scheme is an error also when it is not used (detection)
@@ -445,6 +458,8 @@ def track(
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
+    lambda_s: float | None = LambdaSOpt,
+    hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
     focal_length: float | None = FocalOpt,
@@ -484,7 +499,8 @@ def track(
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
     if columns not in ("long", "short"):
         raise InputError(f"--columns must be long or short, got {columns!r}")
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
+                                       hinge_weight))
     m = load_model(model)
     check_output_dir(output)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
@@ -597,6 +613,8 @@ def demo(
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
+    lambda_s: float | None = LambdaSOpt,
+    hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
     focal_length: float | None = FocalOpt,
@@ -618,7 +636,8 @@ def demo(
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
         raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
-    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior))
+    options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
+                                       hinge_weight))
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
     check_output_dir(output)
