@@ -57,6 +57,15 @@ def _dense_prior_jacobian(term, e1, e2, tri, de12_t):
     return np.concatenate([r_n, r_h]), np.vstack([J_n, J_h])
 
 
+def _row_columns(B):
+    """Each row's nonzero columns of B (n, 3, F) as the kernels take them: ``rcols[i, :rn[i]]``."""
+    nz = np.any(B != 0.0, axis=1)
+    rcols = np.zeros(nz.shape, dtype=np.int64)
+    for i, row in enumerate(nz):
+        rcols[i, :row.sum()] = np.flatnonzero(row)
+    return rcols, nz.sum(axis=1).astype(np.int64)
+
+
 def _state(fitter, seed, scale=0.3):
     setup = fitter.setup()
     rng = np.random.default_rng(seed)
@@ -92,7 +101,8 @@ def test_prior_normal_equations_match_the_dense_reference_and_finite_differences
     # the compiled normal equations: the prior part is (with λ) − (without)
     n = setup.vertex_indices.size
     x, Jx, Jc = np.zeros((n, 2)), np.zeros((n, 2, 3)), np.zeros((n, 2, 12))
-    args = (setup.free_basis[setup.vertex_indices], np.ones((n, 2)), 12)
+    Bv = setup.free_basis[setup.vertex_indices]
+    args = (Bv, *_row_columns(Bv), np.ones((n, 2)), 12)
     pc = setup.prior_columns
     w, w_h, cos0 = term.weights
     lam = 7.0
@@ -142,8 +152,8 @@ def test_landmark_normal_equations_match_the_dense_product(fitter):
     for nc in (12, 0):
         Jp = (Jx @ B).reshape(r.size, -1)
         J = np.hstack([Jc.reshape(r.size, -1)[:, :nc], Jp])
-        H, g, cost = K.normal_equations(x, Jx, Jc, B, f, nc, 0.0, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar,
-                                        *term.weights)
+        H, g, cost = K.normal_equations(x, Jx, Jc, B, *_row_columns(B), f, nc, 0.0, e1, e2, pc.tri, pc.ptr, pc.cols,
+                                        pc.de, term.n_bar, *term.weights)
         np.testing.assert_allclose(H, J.T @ J, rtol=1e-11, atol=1e-9 * np.abs(J.T @ J).max())
         np.testing.assert_allclose(g, J.T @ r, rtol=1e-11, atol=1e-9 * np.abs(J.T @ r).max())
         assert cost == pytest.approx(float(r @ r), rel=1e-13)
@@ -201,8 +211,9 @@ def test_stepped_state_and_edges_match_the_linear_formulas(fitter):
     np.testing.assert_allclose(e1, pr.e1_bar + np.tensordot(p, pr.de1, axes=1), rtol=0, atol=1e-14)
     np.testing.assert_allclose(e2, pr.e2_bar + np.tensordot(p, pr.de2, axes=1), rtol=0, atol=1e-14)
     term, pc = fitter.term, setup.prior_columns
-    Xn, e1n, e2n, g = K.stepped_state(X, B, dp, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, *term.weights,
-                                      True)
+    rows = _row_columns(B)
+    Xn, e1n, e2n, g = K.stepped_state(X, B, *rows, dp, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar,
+                                      *term.weights, True)
     p2 = p.copy()
     p2[setup.free] += dp
     np.testing.assert_allclose(Xn, X + B @ dp, rtol=0, atol=1e-13)
@@ -265,6 +276,124 @@ def test_outline_points_are_the_deformed_vertices(model):
                for i in range(model.n_vertices))
     np.testing.assert_allclose(K.outline_points(model.vertices, basis, ptr, cols, p), model.vertices + basis @ p,
                                rtol=0, atol=1e-14)
+
+
+def _solver_at(fitter, seed):
+    """A DLT-S-λ solver (dynamic contour) at the start of face ``seed`` of the bench faces."""
+    from candidefit.evaluation.bench import IMAGE_SIZE, benchmark_faces
+    from candidefit.fit.procedures import _start
+
+    _, faces = benchmark_faces(fitter.model, seed + 1, 0)
+    _, posed = fitter._problem(faces[seed], IMAGE_SIZE, None, None)
+    return _start(posed.problem, rematch=True)[0]
+
+
+def test_interpolated_rows_list_exactly_their_nonzero_basis_columns(fitter):
+    """interpolate_rows' per-row columns are the nonzero columns of the row's basis (the dense
+    scan), increasing; a correspondence between two vertices has the union of both vertices'."""
+    setup = fitter.setup()
+    rng = np.random.default_rng(11)
+    vi = setup.vertex_indices
+    corr = _Corr(vi.copy(), np.roll(vi, 3), rng.uniform(0, 1, vi.size))
+    corr.t[:5] = 0.0  # at the first vertex: the second one's columns are zero, not listed
+    n, F = vi.size, setup.free.size
+    X, B = np.empty((n, 3)), np.empty((n, 3, F))
+    rcols, rn = np.full((n, F), -1, dtype=np.int64), np.empty(n, dtype=np.int64)
+    K.interpolate_rows(np.arange(n), corr.i0, corr.i1, corr.t, setup.model.vertices, setup.free_basis,
+                       *setup.free_basis_columns, np.zeros(F), X, B, rcols, rn)
+    ref_cols, ref_n = _row_columns(B)
+    assert np.array_equal(rn, ref_n) and rn.max() > 6
+    for i in range(n):
+        assert np.array_equal(rcols[i, :rn[i]], ref_cols[i, :rn[i]])
+    basis = setup.free_basis
+    assert np.array_equal(rcols[0, :rn[0]], np.flatnonzero(np.any(basis[corr.i0[0]] != 0, axis=0)))
+    both = np.any(basis[corr.i0[10]] != 0, axis=0) | np.any(basis[corr.i1[10]] != 0, axis=0)
+    assert np.array_equal(rcols[10, :rn[10]], np.flatnonzero(both))
+
+
+def test_fused_step_is_its_parts(fitter):
+    """linearized_step is normal_equations, block_gauss_seidel, stepped_state and the outline at
+    p + δ (outline_points) in one call, to the last bit; trial_step the same at another μ."""
+    solver = _solver_at(fitter, 2)
+    setup = solver.setup
+    x, Jx, Jc = solver.camera.linearize(solver.X)
+    bcols, bptr = setup.columns(12)
+    rows, pa, lam = (solver.rcols, solver.rn), solver._prior_args, solver.lam
+    assert lam > 0 and solver.contour is not None
+    H, g, cost, delta, Xn, e1n, e2n, gn, outline = K.linearized_step(
+        x, Jx, Jc, solver.B_free, *rows, solver.f, 12, lam, solver.e1, solver.e2, *pa, *solver._ridge_args, bcols, bptr,
+        1e-2, 1, solver.X, solver.p, setup.free, *solver._outline)
+    H0, g0, c0 = K.normal_equations(x, Jx, Jc, solver.B_free, *rows, solver.f, 12, lam, solver.e1, solver.e2, *pa)
+    assert np.array_equal(H, H0) and np.array_equal(g, g0) and cost == c0
+    for mu, got in ((1e-2, (delta, Xn, e1n, e2n, gn, outline)),
+                    (1e-1, K.trial_step(H, g, bcols, bptr, 1e-1, 1, 12, solver.X, solver.B_free, *rows, solver.e1,
+                                        solver.e2, *pa, True, solver.p, setup.free, *solver._outline))):
+        d0 = K.block_gauss_seidel(H, g, bcols, bptr, mu, 1)
+        X0, e10, e20, gv0 = K.stepped_state(solver.X, solver.B_free, *rows, d0[12:], solver.e1, solver.e2, *pa, True)
+        p0 = solver.p.copy()
+        p0[setup.free] += d0[12:]
+        o0 = K.outline_points(*solver._outline, p0)
+        assert np.array_equal(got[0], d0) and np.array_equal(got[1], X0) and np.array_equal(got[2], e10)
+        assert np.array_equal(got[3], e20) and got[4] == gv0 and np.array_equal(got[5], o0)
+        assert got[5].shape == (setup.contour_candidates[1].size, 3)
+    # the step lowers the linearised cost: gᵀδ < 0
+    assert float(g @ delta) < 0
+
+
+def test_stepped_state_of_a_non_finite_step_has_no_finite_point(fitter):
+    """A step with NaN/inf gives NaN model points (the solver then rejects it), as the dense
+    product X + B·dp does, even in columns that move no point."""
+    solver = _solver_at(fitter, 1)
+    dp = np.zeros(solver.setup.free.size)
+    dp[-1] = np.inf
+    Xn = K.stepped_state(solver.X, solver.B_free, solver.rcols, solver.rn, dp, solver.e1, solver.e2,
+                         *solver._prior_args, False)[0]
+    assert np.all(np.isnan(Xn))
+
+
+def test_contour_rematch_is_the_match_and_the_moved_rows(fitter):
+    """rematch_contour: match_contour, then interpolate_rows of the moved correspondences only
+    (the others keep their points, basis and columns)."""
+    solver = _solver_at(fitter, 3)
+    setup, corr = solver.setup, solver.corr
+    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
+    cam = solver.camera.stepped(np.r_[0.002 * solver.camera.P.ravel()[:4], np.zeros(8)])  # move the outline
+    x2 = cam.project(K.outline_points(v_bar_o, basis_o, *setup.outline_columns, solver.p))
+    ref = corr.copy()
+    moved_ref = K.match_contour(solver.contour, x2, E, allowed, ov, idx, ref.i0, ref.i1, ref.t)
+    assert moved_ref.size > 0
+    X_before, B_before = solver.X.copy(), solver.B_free.copy()
+    moved = K.rematch_contour(solver.contour, x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t, setup.model.vertices,
+                              setup.free_basis, *setup.free_basis_columns, solver.p[setup.free], solver.X,
+                              solver.B_free, solver.rcols, solver.rn)
+    assert np.array_equal(moved, moved_ref)
+    assert np.array_equal(corr.i0, ref.i0) and np.array_equal(corr.i1, ref.i1) and np.array_equal(corr.t, ref.t)
+    Xr, Br = ref.points_and_basis(setup, solver.p)
+    np.testing.assert_allclose(solver.X, Xr, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(solver.B_free, Br[:, :, setup.free])
+    still = np.setdiff1d(np.arange(corr.i0.size), moved)
+    assert np.array_equal(solver.X[still], X_before[still]) and np.array_equal(solver.B_free[still], B_before[still])
+    ref_cols, ref_n = _row_columns(solver.B_free)
+    assert np.array_equal(solver.rn, ref_n)
+
+
+def test_fold_measures_are_the_plain_formulas(fitter):
+    """g (Eq. 9), e_flip and e_flipw (unit normals, n̂·n̄ < 0, half the cross products' norms) and
+    the fold count of c·n̄ < 0, against NumPy, with folded triangles."""
+    setup = fitter.setup()
+    prior = setup.prior
+    p = np.random.default_rng(12).normal(0, 1.5, setup.basis.shape[2])
+    e1, e2 = prior.edges(p)
+    c = np.cross(e1, e2)
+    nrm = np.linalg.norm(c, axis=1)
+    n = c / nrm[:, None]
+    flipped = np.einsum("ij,ij->i", n, prior.n_bar) < 0
+    g, flips, flips_w, folded = K.fold_measures(e1, e2, prior.n_bar)
+    assert flips == int(flipped.sum()) > 5 and folded == int(np.sum(np.einsum("ij,ij->i", c, prior.n_bar) < 0))
+    assert g == pytest.approx(float(np.sum((n - prior.n_bar) ** 2)), rel=1e-13)
+    assert flips_w == pytest.approx(0.5 * float(nrm[flipped].sum()), rel=1e-13)
+    assert prior.measures(p) == (g, flips, flips_w)
+    assert fitter.term.n_flipped(e1, e2) == folded
 
 
 def test_projection_kernels_are_the_homogeneous_formula():
@@ -350,7 +479,7 @@ def test_an_interruption_inside_a_kernel_call_comes_through_as_itself():
         GK.interruptible(Dispatcher(Interrupted(2)))(1, 2)
     with pytest.raises(SystemError):
         GK.interruptible(Dispatcher(ValueError("x")))(1)
-    assert K.stepped_state.kernel.py_func.__name__ == "stepped_state"
+    assert K.stepped_state.kernel.py_func.__name__ == "_stepped_state"
 
 
 def test_interruption_in_finds_the_interrupt_through_nested_wrapping():

@@ -38,6 +38,17 @@ def test_prior_zero_at_neutral_and_batch(model, prior):
         assert batch[k] == pytest.approx(prior.value(P[k]), rel=1e-12)
 
 
+def _normal_equations(solver):
+    """``H, g`` of a solver's current state without the camera columns (the compiled kernel with
+    the solver's own arrays, as its iterations call it)."""
+    from candidefit.fit.kernels import normal_equations
+
+    x, Jx, Jc = solver.camera.linearize(solver.X)
+    H, g, _ = normal_equations(x, Jx, Jc, solver.B_free, solver.rcols, solver.rn, solver.f, 0, solver.lam,
+                               solver.e1, solver.e2, *solver._prior_args)
+    return H, g
+
+
 @pytest.mark.parametrize("name", sorted(PRIORS))
 def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
     """The solver's prior block of JᵀJ and Jᵀr (the compiled normal equations, of the term a
@@ -72,8 +83,8 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
     lam = 7.0
     with_prior = _Solver(setup, f, lam, corr, cams.WeakPerspectiveCamera(np.zeros(3), 100.0, [300, 300]), p, term)
     without = _Solver(setup, f, 0.0, corr, with_prior.camera, p, term)
-    H1, g1, _ = with_prior._normal_equations(with_camera=False)
-    H0, g0, _ = without._normal_equations(with_camera=False)
+    H1, g1 = _normal_equations(with_prior)
+    H0, g0 = _normal_equations(without)
     scale = max(1.0, float(np.abs(J.T @ J).max()))
     assert np.abs((H1 - H0) - lam * (J.T @ J)).max() < 1e-5 * lam * scale
     assert np.abs((g1 - g0) - lam * (J.T @ r)).max() < 1e-5 * lam * scale

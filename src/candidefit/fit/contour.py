@@ -40,10 +40,11 @@ class _Corr:
     def points_and_basis(self, setup: FitSetup, p: np.ndarray):
         """Model points X (n, 3) at parameters p and their basis B_I (n, 3, K): X = X̄ + B_I·p
         (:func:`candidefit.fit.kernels.interpolate_rows`)."""
-        n = self.i0.size
-        X, B = np.empty((n, 3)), np.empty((n, 3, setup.basis.shape[2]))
+        n, K = self.i0.size, setup.basis.shape[2]
+        X, B = np.empty((n, 3)), np.empty((n, 3, K))
         interpolate_rows(np.arange(n), self.i0, self.i1, self.t, setup.model.vertices, setup.basis,
-                         *setup.basis_columns, np.ascontiguousarray(p, dtype=float), X, B)
+                         *setup.basis_columns, np.ascontiguousarray(p, dtype=float), X, B,
+                         np.empty((n, K), dtype=np.int64), np.empty(n, dtype=np.int64))
         return X, B
 
 

@@ -255,13 +255,14 @@ class Fitter:
 
     def _one_blas_thread(self):
         """A context holding BLAS to one thread during a fit, whoever calls it: the fit's matrices
-        are small, and threads only add overhead and contention between worker processes (about
-        10 µs a fit; the controller is made once per Fitter)."""
+        are small, and threads only add overhead and contention between worker processes. Only
+        the libraries not at one thread already are set, and set back afterwards (1-4 µs a fit;
+        threadpoolctl's own ``limit`` context takes 11; the controller is made once per Fitter)."""
         if self._threads is None:
             from threadpoolctl import ThreadpoolController
 
             self._threads = ThreadpoolController()
-        return self._threads.limit(limits=1)
+        return _OneThread(self._threads.lib_controllers)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
         """The precomputed setup (with the shape held fixed: made at its first use)."""
@@ -534,6 +535,28 @@ class Fitters:
             raise InputError("model must be the model these Fitters were made for", param="model")
         return self.get(scheme, options, **kwargs).fit(landmarks, image_size=image_size, initial=initial,
                                                        fixed_shape=fixed_shape)
+
+
+class _OneThread:
+    """The context of :meth:`Fitter._one_blas_thread`: each threadpool library (threadpoolctl's
+    controllers) not at one thread is set to one on entry and back to its own count on exit."""
+
+    __slots__ = ("libs", "changed")
+
+    def __init__(self, libs):
+        self.libs = libs
+        self.changed: list = []
+
+    def __enter__(self):
+        self.changed = [(lib, n) for lib in self.libs if (n := lib.get_num_threads()) not in (1, None)]
+        for lib, _ in self.changed:
+            lib.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        for lib, n in self.changed:
+            lib.set_num_threads(n)
+        return False
 
 
 class _Posed(NamedTuple):

@@ -35,6 +35,7 @@ __all__ = [
     "block_gauss_seidel",
     "stepped_state",
     "prior_value",
+    "fold_measures",
     "shape_ridge_normal_equations",
     "shape_ridge_value",
     "edges_at",
@@ -42,6 +43,9 @@ __all__ = [
     "interpolate_rows",
     "outline_points",
     "match_contour",
+    "trial_step",
+    "linearized_step",
+    "rematch_contour",
 ]
 
 
@@ -139,6 +143,46 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """Eq. 9 and the fold counts in one pass over the triangles: ``g = Σ_k ‖n̂_k − n̄_k‖²``,
+    ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw`` (``Σ ‖c_k‖/2`` over those, the deformed areas) and
+    the count of ``c_k·n̄_k < 0`` (``c = e1 × e2`` unnormalised, :meth:`PriorTerm.n_flipped
+    <candidefit.fit.prior.PriorTerm.n_flipped>`).
+
+    Parameters
+    ----------
+    e1, e2 : ndarray (T, 3)
+        Edges of the deformed triangles.
+    n_bar : ndarray (T, 3)
+
+    Returns
+    -------
+    g : float
+    e_flip : int
+    e_flipw : float
+    n_folded : int
+    """
+    g = 0.0
+    flips = 0
+    folded = 0
+    area = 0.0
+    for k in range(e1.shape[0]):
+        c0 = e1[k, 1] * e2[k, 2] - e1[k, 2] * e2[k, 1]
+        c1 = e1[k, 2] * e2[k, 0] - e1[k, 0] * e2[k, 2]
+        c2 = e1[k, 0] * e2[k, 1] - e1[k, 1] * e2[k, 0]
+        nrm = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
+        n0, n1, n2 = c0 / nrm, c1 / nrm, c2 / nrm
+        d0, d1, d2 = n0 - n_bar[k, 0], n1 - n_bar[k, 1], n2 - n_bar[k, 2]
+        g += d0 * d0 + d1 * d1 + d2 * d2
+        if n0 * n_bar[k, 0] + n1 * n_bar[k, 1] + n2 * n_bar[k, 2] < 0.0:
+            flips += 1
+            area += nrm
+        if c0 * n_bar[k, 0] + c1 * n_bar[k, 1] + c2 * n_bar[k, 2] < 0.0:
+            folded += 1
+    return g, flips, 0.5 * area, folded
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0):  # pragma: no cover
     """Adds ``λ·JᵀJ`` and ``λ·Jᵀr`` of the prior residuals (upper triangle of H) at offset ``off``.
 
@@ -185,8 +229,8 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
-                     cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
+                      cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The Gauss–Newton normal equations of Eq. 10 linearised at the current state:
     ``H = JᵀJ``, ``g = Jᵀr`` over the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``)
     plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals in the parameter columns (its per-triangle
@@ -202,6 +246,9 @@ def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar
         ``∂x/∂(camera parameters)``; the first ``nc`` columns are used.
     B : ndarray (n, 3, F)
         The model points' basis in the free parameters.
+    rcols, rn : ndarray of int (n, F), (n,)
+        Each point's nonzero columns of B, increasing: ``rcols[i, :rn[i]]``
+        (:func:`interpolate_rows`).
     f : ndarray (n, 2)
         The feature points.
     nc : int
@@ -227,33 +274,31 @@ def normal_equations(x, Jx, Jc, B, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar
     N = nc + F
     H = np.zeros((N, N))
     g = np.zeros(N)
-    nz = np.empty(F, dtype=np.int64)
-    idx = np.empty(N, dtype=np.int64)
     row = np.empty(N)
-    for k in range(nc):
-        idx[k] = k
     cost = 0.0
     for i in range(n):
-        m = 0  # the free parameters that move this point
-        for j in range(F):
-            if B[i, 0, j] != 0.0 or B[i, 1, j] != 0.0 or B[i, 2, j] != 0.0:
-                nz[m] = j
-                idx[nc + m] = nc + j
-                m += 1
+        m = rn[i]  # the free parameters that move this point: rcols[i, :m]
         for a in range(2):
             r = x[i, a] - f[i, a]
             cost += r * r
             for k in range(nc):
                 row[k] = Jc[i, a, k]
             for k in range(m):
-                j = nz[k]
+                j = rcols[i, k]
                 row[nc + k] = Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j]
-            for k1 in range(nc + m):
-                c1 = idx[k1]
+            for k1 in range(nc):  # the camera's rows: the camera block, then its parameter columns
                 v1 = row[k1]
+                g[k1] += v1 * r
+                for k2 in range(k1, nc):
+                    H[k1, k2] += v1 * row[k2]
+                for k2 in range(m):
+                    H[k1, nc + rcols[i, k2]] += v1 * row[nc + k2]
+            for k1 in range(m):
+                c1 = nc + rcols[i, k1]
+                v1 = row[nc + k1]
                 g[c1] += v1 * r
-                for k2 in range(k1, nc + m):
-                    H[c1, idx[k2]] += v1 * row[k2]
+                for k2 in range(k1, m):
+                    H[c1, nc + rcols[i, k2]] += v1 * row[nc + k2]
     if lam != 0.0 and tri.size > 0:
         _prior_normal_equations(H, g, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0)
     for a in range(N):
@@ -298,7 +343,7 @@ def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
     ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
     when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel), ``sweeps``
@@ -352,7 +397,7 @@ def block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` (``FitOptions.lambda_s``; ``ρ_j = λ_s·d_j²``, zero
     for the action parameters).
 
@@ -374,7 +419,7 @@ def shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/t
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
+def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
     """Add the shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` to the normal equations, in place: its
     residuals ``√ρ_j·(p_j − t_j)`` give ``H_jj += ρ_j`` and ``g_j += ρ_j·(p_j − t_j)`` in the
     parameter columns (after the ``nc`` camera columns).
@@ -404,7 +449,7 @@ def shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cove
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The deformed triangles' edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` (``v̂`` is linear in p), over
     each triangle's parameters (:class:`TriangleColumns` of all triangles and parameters).
 
@@ -441,15 +486,19 @@ def edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compi
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
-                  with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _stepped_state(X, B, rcols, rn, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
+                   with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The model points and triangle edges after the parameter step ``dp`` (both linear in the
-    parameters: ``X + B·dp``, ``e + ∂e/∂p·dp`` over the moved triangles) and the prior there.
+    parameters: ``X + B·dp`` over each point's nonzero columns, ``e + ∂e/∂p·dp`` over the moved
+    triangles) and the prior there. A non-finite step gives non-finite points (as the dense
+    product would).
 
     Parameters
     ----------
     X : ndarray (n, 3)
     B : ndarray (n, 3, F)
+    rcols, rn : ndarray of int (n, F), (n,)
+        Each point's nonzero columns of B (:func:`interpolate_rows`).
     dp : ndarray (F,)
     e1, e2 : ndarray (T, 3)
     tri, ptr, cols, de
@@ -467,26 +516,31 @@ def stepped_state(X, B, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
         :func:`prior_value` at the new edges.
     """
     n = X.shape[0]
-    F = B.shape[2]
+    finite = True
+    for j in range(dp.size):
+        if not math.isfinite(dp[j]):
+            finite = False
     X_new = np.empty((n, 3))
     for i in range(n):
         for a in range(3):
             s = 0.0
-            for j in range(F):
+            for k in range(rn[i]):
+                j = rcols[i, k]
                 s += B[i, a, j] * dp[j]
-            X_new[i, a] = X[i, a] + s
+            X_new[i, a] = X[i, a] + s if finite else math.nan
     e1n = e1.copy()
     e2n = e2.copy()
+    s6 = np.empty(6)
     for q in range(tri.size):
         k = tri[q]
-        s = np.zeros(6)
+        s6[:] = 0.0
         for a in range(ptr[q], ptr[q + 1]):
             d = dp[cols[a]]
             for b in range(6):
-                s[b] += de[a, b] * d
+                s6[b] += de[a, b] * d
         for b in range(3):
-            e1n[k, b] += s[b]
-            e2n[k, b] += s[3 + b]
+            e1n[k, b] += s6[b]
+            e2n[k, b] += s6[3 + b]
     value = _prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
     return X_new, e1n, e2n, value
 
@@ -514,11 +568,13 @@ def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def interpolate_rows(rows, i0, i1, t, V, basis, vptr, vcols, p, X, Bf):  # pragma: no cover - compiled (tests)
+def _interpolate_rows(rows, i0, i1, t, V, basis, vptr, vcols, p, X, Bf, rcols,
+                      rn):  # pragma: no cover - compiled (tests)
     """Model points and their basis of the correspondences ``rows`` (written into X, Bf):
     ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
     ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``, over each vertex's nonzero columns
-    (:func:`vertex_columns`; the others are exactly zero).
+    (:func:`vertex_columns`; the others are exactly zero); and each row's nonzero columns of
+    Bf, increasing (``rcols[k, :rn[k]]``).
 
     Parameters
     ----------
@@ -534,7 +590,10 @@ def interpolate_rows(rows, i0, i1, t, V, basis, vptr, vcols, p, X, Bf):  # pragm
     p : ndarray (F,)
     X : ndarray (n, 3)
     Bf : ndarray (n, 3, F)
+    rcols : ndarray of int (n, F)
+    rn : ndarray of int (n,)
     """
+    union = np.empty(basis.shape[2], dtype=np.int64)
     for r in rows:
         a, b, tb = i0[r], i1[r], t[r]
         wa = 1.0 - tb
@@ -544,25 +603,37 @@ def interpolate_rows(rows, i0, i1, t, V, basis, vptr, vcols, p, X, Bf):  # pragm
                 j = vcols[k]
                 for c in range(3):
                     Bf[r, c, j] += w * basis[v, c, j]
+        # the union of both vertices' columns, increasing (as the dense sum's order)
+        m = 0
+        ka, kb = vptr[a], vptr[b]
+        while ka < vptr[a + 1] or kb < vptr[b + 1]:
+            ja = vcols[ka] if ka < vptr[a + 1] else 1 << 62
+            jb = vcols[kb] if kb < vptr[b + 1] else 1 << 62
+            j = min(ja, jb)
+            if ja == j:
+                ka += 1
+            if jb == j:
+                kb += 1
+            union[m] = j
+            m += 1
         for c in range(3):
             s = 0.0
-            # the union of both vertices' columns, increasing (as the dense sum's order)
-            ka, kb = vptr[a], vptr[b]
-            while ka < vptr[a + 1] or kb < vptr[b + 1]:
-                ja = vcols[ka] if ka < vptr[a + 1] else 1 << 62
-                jb = vcols[kb] if kb < vptr[b + 1] else 1 << 62
-                j = min(ja, jb)
-                if ja == j:
-                    ka += 1
-                if jb == j:
-                    kb += 1
+            for k in range(m):
+                j = union[k]
                 if p[j] != 0.0:
                     s += Bf[r, c, j] * p[j]
             X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
+        nz = 0
+        for k in range(m):
+            j = union[k]
+            if Bf[r, 0, j] != 0.0 or Bf[r, 1, j] != 0.0 or Bf[r, 2, j] != 0.0:
+                rcols[r, nz] = j
+                nz += 1
+        rn[r] = nz
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def outline_points(V, basis, vptr, vcols, p):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _outline_points(V, basis, vptr, vcols, p):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``v̄ + basis·p`` of the outline vertices: V (O, 3), basis (O, 3, K), p (K,) -> (O, 3),
     over each vertex's nonzero columns (``vptr, vcols``: :func:`vertex_columns`)."""
     n_o = basis.shape[0]
@@ -579,7 +650,7 @@ def outline_points(V, basis, vptr, vcols, p):  # pragma: no cover - compiled (te
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
     projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /
     ‖b − a‖², 0, 1)``, distance ``‖q − a − t(b − a)‖``; the first edge of least distance).
@@ -637,12 +708,106 @@ def match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - 
     return moved[:n_moved]
 
 
+# ------------------------------------------------------------------------------------------
+# One outer iteration: the fused calls the solver makes (one compiled call per step tried)
+# ------------------------------------------------------------------------------------------
+
+@njit(cache=True, error_model="numpy")
+def _trial_step(H, g, bcols, bptr, mu, sweeps, nc, X, B, rcols, rn, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
+                cos0, with_prior, p, free, Vo, basis_o, optr, ocols):  # pragma: no cover - compiled (tests)
+    """The damped step at ``μ`` (:func:`block_gauss_seidel`) and the trial state there
+    (:func:`stepped_state`): model points, edges, the prior and the outline vertices at
+    ``p + δ`` (:func:`outline_points`; none when ``Vo`` is empty)."""
+    delta = _block_gauss_seidel(H, g, bcols, bptr, mu, sweeps)
+    dp = delta[nc:]
+    X_new, e1n, e2n, value = _stepped_state(X, B, rcols, rn, dp, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0,
+                                            with_prior)
+    if Vo.shape[0] > 0:
+        pn = p.copy()
+        for j in range(free.size):
+            pn[free[j]] += dp[j]
+        outline = _outline_points(Vo, basis_o, optr, ocols, pn)
+    else:
+        outline = np.empty((0, 3))
+    return delta, X_new, e1n, e2n, value, outline
+
+
+@njit(cache=True, error_model="numpy")
+def _linearized_step(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0, ridge,
+                     target, bcols, bptr, mu, sweeps, X, p, free, Vo, basis_o, optr, ocols):  # pragma: no cover
+    """One outer iteration's compiled part (Eq. 10): the normal equations at the current state
+    (:func:`normal_equations`, and the shape ridge's) and the first damped step with its trial state
+    (:func:`trial_step`).
+
+    Parameters
+    ----------
+    x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0
+        As :func:`normal_equations`.
+    ridge, target : ndarray (F,) or empty
+        The shape ridge (:func:`shape_ridge_normal_equations`, added before the step; empty:
+        none).
+    bcols, bptr : ndarray of int
+        The blocks (:func:`candidefit.fit.setup.block_columns`).
+    mu : float
+        The damping ``μ``.
+    sweeps : int
+    X : ndarray (n, 3)
+        The model points.
+    p : ndarray (K,)
+        The parameters; ``free`` (F,) the estimated ones (the columns of B).
+    Vo, basis_o, optr, ocols
+        The outline vertices, their basis (O, 3, K) and its columns (:func:`vertex_columns`);
+        O = 0: no outline.
+
+    Returns
+    -------
+    H, g, cost
+        :func:`normal_equations` (with the ridge: its value in ``cost``).
+    delta, X_new, e1_new, e2_new, g_new, outline
+        :func:`trial_step`.
+    """
+    H, g, cost = _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h,
+                                   cos0)
+    if ridge.size:
+        pf = np.empty(free.size)
+        for j in range(free.size):
+            pf[j] = p[free[j]]
+        cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge, target)
+    delta, X_new, e1n, e2n, value, outline = _trial_step(H, g, bcols, bptr, mu, sweeps, nc, X, B, rcols, rn, e1, e2,
+                                                          tri, ptr, cols, de, n_bar, w, w_h, cos0, lam != 0.0, p, free,
+                                                          Vo, basis_o, optr, ocols)
+    return H, g, cost, delta, X_new, e1n, e2n, value, outline
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rematch_contour(q, x2, E, allowed, ov, idx, i0, i1, t, V, basis, vptr, vcols, p, X, Bf, rcols,
+                     rn):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The dynamic contour's re-match (:func:`match_contour`) and the model points and basis of
+    the correspondences that moved (:func:`interpolate_rows`, written into X, Bf).
+
+    Returns
+    -------
+    ndarray of int
+        The positions whose correspondence moved.
+    """
+    moved = _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t)
+    if moved.size:
+        _interpolate_rows(moved, i0, i1, t, V, basis, vptr, vcols, p, X, Bf, rcols, rn)
+    return moved
+
+
 # the kernels as the package calls them: an interruption during a call comes through as itself
 prior_value = interruptible(_prior_value)
-normal_equations = interruptible(normal_equations)
-block_gauss_seidel = interruptible(block_gauss_seidel)
-edges_at = interruptible(edges_at)
-stepped_state = interruptible(stepped_state)
-interpolate_rows = interruptible(interpolate_rows)
-outline_points = interruptible(outline_points)
-match_contour = interruptible(match_contour)
+fold_measures = interruptible(_fold_measures)
+normal_equations = interruptible(_normal_equations)
+block_gauss_seidel = interruptible(_block_gauss_seidel)
+edges_at = interruptible(_edges_at)
+stepped_state = interruptible(_stepped_state)
+interpolate_rows = interruptible(_interpolate_rows)
+outline_points = interruptible(_outline_points)
+match_contour = interruptible(_match_contour)
+shape_ridge_value = interruptible(_shape_ridge_value)
+shape_ridge_normal_equations = interruptible(_shape_ridge_normal_equations)
+trial_step = interruptible(_trial_step)
+linearized_step = interruptible(_linearized_step)
+rematch_contour = interruptible(_rematch_contour)

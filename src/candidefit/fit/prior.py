@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from candidefit.fit.kernels import TriangleColumns, edges_at, prior_value, triangle_columns
+from candidefit.fit.kernels import TriangleColumns, edges_at, fold_measures, prior_value, triangle_columns
 
 __all__ = [
     "triangle_normals",
@@ -158,12 +158,10 @@ class TopologyPrior:
         return self._normals.residuals(*self.edges(p))
 
     def measures(self, p: np.ndarray) -> tuple[float, int, float]:
-        """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts)."""
-        e1, e2 = self.edges(p)
-        n, nrm = unit_normals_from_edges(e1, e2)
-        d = n - self.n_bar
-        flipped = np.einsum("ij,ij->i", n, self.n_bar) < 0.0
-        return float(np.sum(d * d)), int(flipped.sum()), float(0.5 * nrm[flipped].sum())
+        """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts, the
+        compiled :func:`candidefit.fit.kernels.fold_measures`)."""
+        g, flips, flips_w, _ = fold_measures(*self.edges(p), self.n_bar)
+        return g, flips, flips_w
 
     def value(self, p: np.ndarray) -> float:
         """``g`` at parameters ``p`` (Eq. 9)."""
@@ -239,9 +237,10 @@ class PriorTerm:
                                  self.n_bar, w, w_h, cos0))
 
     def n_flipped(self, e1: np.ndarray, e2: np.ndarray) -> int:
-        """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°)."""
-        c = _cross(e1, e2)
-        return int(np.count_nonzero(np.einsum("ij,ij->i", c, self.n_bar) < 0.0))
+        """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°; the compiled
+        :func:`candidefit.fit.kernels.fold_measures`)."""
+        return fold_measures(np.ascontiguousarray(e1, dtype=float), np.ascontiguousarray(e2, dtype=float),
+                             self.n_bar)[3]
 
     def _select(self, e1, e2, tri):
         if tri is None:

@@ -132,9 +132,10 @@ def initial_camera(kind: CameraKind, X: np.ndarray, f: np.ndarray, options: FitO
                                             focal_range=checks.focal_bounds(image_size, f), validate=False)
 
 
-def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
+def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     """The solver at the start: correspondences at the scheme's vertices (the dynamic contour
-    matched to the start camera), the start camera."""
+    matched to the start camera), the start camera; with ``rematch`` the solver re-matches the
+    dynamic contour after its steps (:meth:`_Solver.rematch_contour`)."""
     setup, f = pb.setup, pb.f
     corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
     p = pb.p0.copy()
@@ -145,7 +146,7 @@ def _start(pb: Problem) -> tuple[_Solver, _Corr, bool]:
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
     solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps,
-                     lambda_s=pb.lambda_s)
+                     lambda_s=pb.lambda_s, contour=rematch and dynamic)
     return solver, corr, dynamic
 
 
@@ -166,7 +167,7 @@ def joint(pb: Problem) -> FitState:
     for b in range(len(setup.blocks)):
         for _ in range(options.max_iterations):
             it += 1
-            ok = solver.iterate((setup.block_local[b],), with_camera=True)
+            ok = solver.iterate(with_camera=True, block=b)
             prev, cost = history[-1], solver.cost()
             history.append(cost)
             if not ok or prev - cost <= tol * max(prev, 1e-300):
@@ -184,8 +185,8 @@ def alternating(pb: Problem) -> FitState:
     iterations while the cost still falls and the folds do not grow. With ``lambda_floor`` the
     prior weight is divided by :data:`LAMBDA_RELAX_FACTOR` after every fold-free convergence
     (the last fold-free state is returned)."""
-    setup, f, options = pb.setup, pb.f, pb.options
-    solver, corr, dynamic = _start(pb)
+    setup, options = pb.setup, pb.options
+    solver, corr, dynamic = _start(pb, rematch=True)
     history = [solver.cost()]
     separate_camera_step = not options.camera_in_blocks
     # the best state seen: with the dynamic contour the correspondences move between
@@ -203,13 +204,10 @@ def alternating(pb: Problem) -> FitState:
         if separate_camera_step and not (it == 1 and pb.camera0 is not None):
             solver.camera_step()
         known = None if separate_camera_step else history[-1]  # Eq. 10 at the current state
-        ok = solver.iterate(setup.block_local, with_camera=options.camera_in_blocks, cost=known)
+        ok = solver.iterate(with_camera=options.camera_in_blocks, cost=known)
         cost = solver.last_cost if ok else history[-1]
-        if dynamic:
-            moved = _update_contour(corr, setup, solver.camera, solver.p, f)
-            if moved.size:
-                solver.refresh_rows(moved)
-                cost = solver.cost()
+        if dynamic and solver.rematch_contour():
+            cost = solver.cost()
         prev = history[-1]
         history.append(cost)
         if cost < best[0]:

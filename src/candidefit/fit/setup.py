@@ -68,7 +68,8 @@ class FitSetup:
         ``λ_s`` (``FitOptions.lambda_s``).
     block_columns : dict
         Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
-        (:func:`block_columns`) with the first ``nc`` camera columns, by ``nc`` (made on first use).
+        (:func:`block_columns`) with the first ``nc`` camera columns, by ``(nc, block)`` (made on
+        first use; block None: all of them).
     """
 
     model: CandideModel
@@ -99,12 +100,15 @@ class FitSetup:
     edge_vertices: np.ndarray = field(kw_only=True)
     edge_t: np.ndarray = field(kw_only=True)
 
-    def columns(self, nc: int) -> tuple[np.ndarray, np.ndarray]:
-        """:attr:`block_local` with ``nc`` camera columns first in every block, shifted by ``nc``,
-        flattened: ``(cols, ptr)`` (:func:`block_columns`); made once per ``nc``."""
-        if nc not in self.block_columns:
-            self.block_columns[nc] = block_columns(self.block_local, nc)
-        return self.block_columns[nc]
+    def columns(self, nc: int, block: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:attr:`block_local` (or only its block ``block``) with ``nc`` camera columns first in
+        every block, shifted by ``nc``, flattened: ``(cols, ptr)`` (:func:`block_columns`); made
+        once per ``nc`` and block."""
+        key = (nc, block)
+        if key not in self.block_columns:
+            blocks = self.block_local if block is None else (self.block_local[block],)
+            self.block_columns[key] = block_columns(blocks, nc)
+        return self.block_columns[key]
 
     @property
     def n_shape(self) -> int:

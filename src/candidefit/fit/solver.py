@@ -4,22 +4,21 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.fit.contour import _Corr
+from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
-    block_gauss_seidel,
     interpolate_rows,
-    normal_equations,
-    shape_ridge_normal_equations,
+    linearized_step,
+    rematch_contour,
     shape_ridge_value,
-    stepped_state,
+    trial_step,
 )
 from candidefit.fit.prior import PriorTerm
-from candidefit.fit.setup import block_columns
 from candidefit.geometry.gauss_newton import damped_step
 
 if TYPE_CHECKING:
@@ -33,6 +32,8 @@ _MU0 = 1e-2
 _MU_MIN = 1e-9
 #: Damped solves tried per linearisation before giving up.
 _MAX_TRIES = 8
+#: The empty vertex columns of "no outline" (:func:`candidefit.fit.kernels.vertex_columns`).
+_NO_COLUMNS = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
 
 # ------------------------------------------------------------------------------------------
@@ -58,7 +59,7 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, sweeps: int = 1, lambda_s: float = 0.0):
+                 prior: PriorTerm | None = None, *, sweeps: int = 1, lambda_s: float = 0.0, contour: bool = False):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = np.ascontiguousarray(f, dtype=float)
@@ -75,9 +76,18 @@ class _Solver:
         self._prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, w, w_h, cos0)
         #: the shape ridge's weights ρ_j = λ_s·d_j² per free parameter and the values it pulls to
         #: (None: no ridge)
-        self.ridge = None
+        self.ridge: tuple[np.ndarray, np.ndarray] | None = None
         if lambda_s and setup.method.prior:
             self.ridge = (float(lambda_s) * setup.shape_ridge_weights, np.zeros(setup.free.size))
+        #: the ridge as the fused kernel takes it (empty arrays: none)
+        self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
+        idx, _, _, _, v_bar_o, basis_o = setup.contour_candidates
+        #: the dynamic contour (:meth:`rematch_contour`): its feature points, or None
+        self.contour = np.ascontiguousarray(self.f[idx]) if contour and idx.size else None
+        #: the outline the trial steps compute (none without the dynamic contour)
+        self._outline = ((v_bar_o, basis_o, *setup.outline_columns) if self.contour is not None else
+                         (np.zeros((0, 3)), np.zeros((0, 3, setup.basis.shape[2])), *_NO_COLUMNS))
+        self._x2: np.ndarray | None = None  # the outline projected by the last accepted step
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
@@ -86,6 +96,9 @@ class _Solver:
         n = self.corr.i0.size
         self.X = np.empty((n, 3))
         self.B_free = np.empty((n, 3, self.setup.free.size))
+        #: each model point's nonzero columns of B_free: rcols[i, :rn[i]] (interpolate_rows)
+        self.rcols = np.empty((n, self.setup.free.size), dtype=np.int64)
+        self.rn = np.empty(n, dtype=np.int64)
         self.p_fixed = self.p.copy()
         self.p_fixed[self.setup.free] = 0.0
         self.has_fixed = bool(np.any(self.p_fixed))
@@ -103,6 +116,7 @@ class _Solver:
         into the solver's own)."""
         self.corr.i0[:], self.corr.i1[:], self.corr.t[:] = corr.i0, corr.i1, corr.t
         self.camera, self.p = camera, np.array(p, dtype=float)
+        self._x2 = None
         self.refresh()
 
     def relax_prior(self, lambda_t: float) -> None:
@@ -116,7 +130,7 @@ class _Solver:
         parameters and edges are unchanged."""
         setup, corr = self.setup, self.corr
         interpolate_rows(rows, corr.i0, corr.i1, corr.t, setup.model.vertices, setup.free_basis,
-                         *setup.free_basis_columns, self.p[setup.free], self.X, self.B_free)
+                         *setup.free_basis_columns, self.p[setup.free], self.X, self.B_free, self.rcols, self.rn)
         if self.has_fixed:
             self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
 
@@ -147,60 +161,82 @@ class _Solver:
         c = self.landmark_cost() + self.r_value
         return c + self.lam * self.g_value if self.lam else c
 
-    # linearisation ---------------------------------------------------------------------------
-    def _normal_equations(self, with_camera: bool, cost: float | None = None):
-        x, Jx, Jc = self.camera.linearize(self.X)
-        nc = self.camera.n_params if with_camera else 0
-        H, g, c = normal_equations(x, Jx, Jc, self.B_free, self.f, nc, self.lam, self.e1, self.e2,
-                                   *self._prior_args)
-        if self.ridge is not None:
-            c += shape_ridge_normal_equations(H, g, nc, self.p[self.setup.free], *self.ridge)
-        if cost is None:
-            cost = c + self.lam * self.g_value if self.lam else c  # the prior over all triangles
-        return H, g, cost
-
     # iterations ------------------------------------------------------------------------------
-    def iterate(self, blocks: tuple[np.ndarray, ...], with_camera: bool, cost: float | None = None) -> bool:
+    def iterate(self, with_camera: bool, cost: float | None = None, block: int | None = None) -> bool:
         """One outer iteration: linearise, one damped Gauss–Newton step over the blocks (columns
-        of the free vector, :func:`candidefit.geometry.gauss_newton.damped_step` with the
-        compiled block Gauss–Seidel solve), accepted if it lowers Eq. 10. ``cost``:
-        Eq. 10 at the current state, if the caller knows it. Returns False if no decrease could
-        be found."""
-        H, g, cost = self._normal_equations(with_camera, cost)
+        of the free vector), accepted if it lowers Eq. 10
+        (:func:`candidefit.geometry.gauss_newton.damped_step`). The
+        normal equations, the block Gauss–Seidel step and the trial state (model points, edges,
+        prior, outline) are one compiled call per step tried
+        (:func:`candidefit.fit.kernels.linearized_step`, then
+        :func:`~candidefit.fit.kernels.trial_step` at a larger ``μ``); the camera's own methods
+        step and project. ``cost``: Eq. 10 at the current state, if the caller knows it; ``block``:
+        only this block of :attr:`FitSetup.block_local` (default all, in turn). Returns False if
+        no decrease could be found."""
         cam = self.camera
         nc = cam.n_params if with_camera else 0
-        setup = self.setup
-        cols = setup.columns(nc) if blocks is setup.block_local else block_columns(blocks, nc)
-        lam = self.lam
-        p_free = self.p[setup.free]
+        setup, lam = self.setup, self.lam
+        bcols, bptr = setup.columns(nc, block)
+        x, Jx, Jc = cam.linearize(self.X)
+        X, B, rows, e1, e2, pa, outline, p, sweeps = (self.X, self.B_free, (self.rcols, self.rn), self.e1, self.e2,
+                                                       self._prior_args, self._outline, self.p, self.sweeps)
+        H, g, c, *first = linearized_step(x, Jx, Jc, B, *rows, self.f, nc, lam, e1, e2, *pa, *self._ridge_args, bcols,
+                                          bptr, self.mu, sweeps, X, p, setup.free, *outline)
+        p_free = p[setup.free]
+        if cost is None:
+            cost = c + lam * self.g_value if lam else c  # the prior over all triangles
+        self._x2 = None
+        latest = [first]  # the trial state the compiled step computed with its δ
+
+        def solve(mu: float) -> np.ndarray:
+            if not latest[0]:
+                latest[0] = trial_step(H, g, bcols, bptr, mu, sweeps, nc, X, B, *rows, e1, e2, *pa, bool(lam), p,
+                                       setup.free, *outline)
+            return latest[0][0]
 
         def trial(delta: np.ndarray):
-            dp = delta[nc:]
+            _, X_new, e1n, e2n, g_new, o_new = latest[0]
+            latest[0] = []  # a rejected step: the next solve computes its own
             try:
                 cam_new = cam.stepped(delta[:nc]) if nc else cam
             except InputError:
                 return None
-            X_new, e1n, e2n, g_new = stepped_state(self.X, self.B_free, dp, self.e1, self.e2, *self._prior_args,
-                                                   bool(lam))
+            dp = delta[nc:]
             r_new = self.ridge_value(p_free + dp)
             c_new = self.landmark_cost(cam_new, X_new) + r_new
             if lam:
                 c_new += lam * g_new
-            if not (np.isfinite(c_new) and c_new <= cost):
+            if not (math.isfinite(c_new) and c_new <= cost):
                 return None
-            return c_new, cam_new, X_new, dp, e1n, e2n, g_new, r_new
-
-        flat, ptr = cols
-        sweeps = self.sweeps
-
-        def solve(mu: float) -> np.ndarray:
-            return block_gauss_seidel(H, g, flat, ptr, mu, sweeps)
+            return c_new, cam_new, X_new, dp, e1n, e2n, g_new, r_new, o_new
 
         state, self.mu, _ = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
         if state is None:
             return False
-        self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value, self.r_value = state
+        self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value, self.r_value, o_new = state
         self.p[setup.free] += dp
+        if self.contour is not None:
+            self._x2 = self.camera.project(o_new)
+        return True
+
+    def rematch_contour(self) -> bool:
+        """The dynamic contour at the current state: each jaw-line point matched to the nearest
+        point of the projected outline, and the model points and basis of the correspondences
+        that moved recomputed (one compiled call, :func:`candidefit.fit.kernels.rematch_contour`;
+        the outline projected by the last accepted step, else now). Returns whether any moved."""
+        setup, corr = self.setup, self.corr
+        idx, ov, E, allowed, _, _ = setup.contour_candidates
+        if idx.size == 0:
+            return False
+        x2 = self._x2 if self._x2 is not None else projected_outline(setup, self.camera, self.p)[4]
+        moved = rematch_contour(self.contour, x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t, setup.model.vertices,
+                                setup.free_basis, *setup.free_basis_columns, self.p[setup.free], self.X, self.B_free,
+                                self.rcols, self.rn)
+        self._x2 = None
+        if not moved.size:
+            return False
+        if self.has_fixed:
+            self.X[moved] += self.fixed_offset(corr.i0[moved], corr.i1[moved], corr.t[moved, None])
         return True
 
     # the camera step -----------------------------------------------------------------------
@@ -211,4 +247,4 @@ class _Solver:
         parameters otherwise), kept only if it does not raise the landmark error."""
         new = self.camera.reestimated(self.X, self.f)
         if new is not self.camera and self.landmark_cost(new) <= self.landmark_cost():
-            self.camera = new
+            self.camera, self._x2 = new, None
