@@ -340,6 +340,27 @@ def test_fused_step_is_its_parts(fitter):
     assert float(g @ delta) < 0
 
 
+def test_fused_step_adds_the_shape_ridge_before_the_step(model):
+    """With FitOptions.lambda_s, linearized_step's H, g and cost are normal_equations' plus
+    shape_ridge_normal_equations' (to the last bit), and its step is the block Gauss–Seidel step
+    of those."""
+    solver = _solver_at(Fitter(model, "ibug68", lambda_s=1e3), 4)
+    setup = solver.setup
+    assert solver.ridge is not None and np.count_nonzero(solver.ridge[0]) > 5
+    x, Jx, Jc = solver.camera.linearize(solver.X)
+    bcols, bptr = setup.columns(12)
+    rows, pa, lam = (solver.rcols, solver.rn), solver._prior_args, solver.lam
+    p = solver.p.copy()
+    p[setup.free] += 0.05  # the ridge pulls the shape back to zero
+    H, g, cost, delta, *_ = K.linearized_step(
+        x, Jx, Jc, solver.B_free, *rows, solver.f, 12, lam, solver.e1, solver.e2, *pa, *solver._ridge_args, bcols, bptr,
+        1e-2, 1, solver.X, p, setup.free, *solver._outline)
+    H0, g0, c0 = K.normal_equations(x, Jx, Jc, solver.B_free, *rows, solver.f, 12, lam, solver.e1, solver.e2, *pa)
+    v = K.shape_ridge_normal_equations(H0, g0, 12, p[setup.free], *solver.ridge)
+    assert v > 0 and cost == c0 + v and np.array_equal(H, H0) and np.array_equal(g, g0)
+    assert np.array_equal(delta, K.block_gauss_seidel(H0, g0, bcols, bptr, 1e-2, 1))
+
+
 def test_stepped_state_of_a_non_finite_step_has_no_finite_point(fitter):
     """A step with NaN/inf gives NaN model points (the solver then rejects it), as the dense
     product X + B·dp does, even in columns that move no point."""
