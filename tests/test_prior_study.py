@@ -85,3 +85,25 @@ def test_prior_study_with_two_workers_gives_the_same_numbers(model, shared_dir):
         assert {k: v for k, v in a.items() if k not in _TIMINGS} == {k: v for k, v in b.items() if k not in _TIMINGS}
     assert {k: v for k, v in one.items() if k not in ("rows", "wall_time_s")} == \
         {k: v for k, v in two.items() if k not in ("rows", "wall_time_s")}
+
+
+def test_study_fits_a_face_with_missing_points_as_evaluate_does(model, shared_dir):
+    """A MUCT face with unavailable points: the study's fit is ``evaluate --data muct``'s (per-face
+    sub-scheme, the points NaN), not the fit with the points fed as 0,0, which counts them in the
+    face size and so in the effective λ_t of Eq. 9."""
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE
+    from candidefit.evaluation.prior_study import _StudyWorker
+    from candidefit.evaluation.protocol import FitConfig, RealFace, evaluate_face
+
+    d = _StudyWorker(model, 92, 1, 0, shared_dir / "muct" / "muct68.csv", 1)
+    face = next(f for f in d.cameras if 0 < (~f.available).sum() and len(f.scheme(d.muct)) >= 30)
+    kw = StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0).options()
+    ours = d.fit_muct(face, kw)
+    real = RealFace(face.name, face.landmarks, MUCT_IMAGE_SIZE, face.info.camera)
+    rec, = evaluate_face(real, [FitConfig("DLT-S-lambda", 10.0, 0.3, None)], model, face.scheme(d.muct), 0,
+                         fit=d.fitters.fit_landmarks)
+    assert rec.ok and ours.mse_px2 == pytest.approx(rec.mse_px2, rel=1e-9)
+    zeros = d.fitters.fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(d.muct), model,
+                                    image_size=face.image_size, **kw)
+    # the 0,0 points inflate the face size and so λ_t's effective weight
+    assert zeros.diagnostics.lambda_t_effective > 1.05 * ours.diagnostics.lambda_t_effective

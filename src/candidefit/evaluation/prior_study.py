@@ -216,8 +216,11 @@ class _StudyWorker:
         self.fitters = Fitters(model)
 
     def fit_muct(self, face, kw):
-        """The fit of one MUCT face (its available points) with the options ``kw``."""
-        return self.fitters.fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(self.muct), self.model,
+        """The fit of one MUCT face with the options ``kw``, as ``candidefit evaluate --data muct``
+        fits it: the per-face sub-scheme of its available points and its landmarks with the
+        unavailable points left NaN (not 0: a point at 0,0 would count in the face size of the
+        scale-invariant prior weight, Eq. 9's effective ``λ_t``, and so in the fit)."""
+        return self.fitters.fit_landmarks(face.landmarks, face.scheme(self.muct), self.model,
                                           image_size=face.image_size, **kw)
 
 
