@@ -58,8 +58,8 @@ LambdaOpt = typer.Option(None, "--lambda", help="Weight of the topology prior (d
 PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, "
                         "area-normals or turn-hinge (docs/estimator.md).")
 LambdaSOpt = typer.Option(None, "--lambda-s", help="Weight λ_s of the ridge on the shape parameters (default 0; "
-                          "with --prior normals-hinge --hinge-weight 10 --lambda 4.5 --lambda-s 1500: the MUCT "
-                          "setting of docs/estimator.md).")
+                          "with --prior normals-hinge --hinge-weight 10 --lambda 4.5 --lambda-s 1500: "
+                          "SHAPE_RIDGE_SETTING of docs/estimator.md).")
 HingeOpt = typer.Option(None, "--hinge-weight",
                         help="Weight β of the fold penalty of --prior normals-hinge (default 100).")
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")

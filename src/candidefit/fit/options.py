@@ -50,10 +50,12 @@ CAMERA_KINDS: tuple[str, ...] = get_args(CameraKind)
 CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
 CORRELATIONS: tuple[str, ...] = get_args(Correlation)
 LAMBDA_T_DEFAULT = 10.0
-#: The shape-ridge setting that meets issue 9's MUCT targets (frontal MSE ≤ 2× DLT's, identity
-#: consistency above A6-WP's and DLT's; docs/estimator.md, "Which prior"), not the default: it
-#: folds fits that the paper's prior keeps unfolded (a MediaPipe-478 photo) and makes tracked
-#: poses less steady. ``fit_landmarks(..., **SHAPE_RIDGE_SETTING)``.
+#: A shape-ridge setting for a closer 2D fit with the shape held steadier (normals-hinge at a lower
+#: λ_t plus the ridge λ_s on the shape). Tuned on the earlier muct68 table, where it met issue 9's
+#: MUCT targets; on the current table (pairs between two vertices) it misses the 2× MSE and frontal
+#: identity targets and folds one frontal face in 500 (docs/estimator.md, "Which prior"). Not the
+#: default: it also folds a MediaPipe-478 photo fit and makes tracked poses less steady.
+#: ``fit_landmarks(..., **SHAPE_RIDGE_SETTING)``.
 SHAPE_RIDGE_SETTING: dict = {"prior": "normals-hinge", "prior_hinge_weight": 10.0, "lambda_t": 4.5,
                              "lambda_s": 1500.0}
 #: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
