@@ -86,6 +86,8 @@ def test_redetection_policy_face_size():
     """The re-detection scans for the size of the last face's box; none after a frame without one."""
     from dataclasses import replace
 
+    pytest.importorskip("cv2", reason="the re-detection policy compares frames with OpenCV")
+
     from candidefit.photo.pipeline import RedetectionPolicy, fit_image
 
     policy = RedetectionPolicy(30)
