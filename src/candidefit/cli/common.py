@@ -186,21 +186,19 @@ class _PlainArgument(typer.core.TyperArgument):
         return None
 
 
-class HelpCommand(typer.core.TyperCommand):
+class _PlainHelpParams:
+    """The parameters of a command or group with plain metavars and the scheme names (:func:`_plain_help`)."""
+
+    def get_params(self, ctx):  # noqa: D102 - Click's API
+        params = super().get_params(ctx)
+        for p in params:
+            _plain_help(p, ctx)
+        return params
+
+
+class HelpCommand(_PlainHelpParams, typer.core.TyperCommand):
     """A command whose ``--help`` shows plain metavars and the scheme names (:func:`_plain_help`)."""
 
-    def get_params(self, ctx):  # noqa: D102 - Click's API
-        params = super().get_params(ctx)
-        for p in params:
-            _plain_help(p, ctx)
-        return params
 
-
-class HelpGroup(typer.core.TyperGroup):
+class HelpGroup(_PlainHelpParams, typer.core.TyperGroup):
     """The command group of :class:`HelpCommand` (its own ``--version`` and ``--help`` plain too)."""
-
-    def get_params(self, ctx):  # noqa: D102 - Click's API
-        params = super().get_params(ctx)
-        for p in params:
-            _plain_help(p, ctx)
-        return params
