@@ -27,9 +27,11 @@ def test_median_p90():
 
 
 def _spin(ms: float) -> None:
-    """Burn ``ms`` milliseconds of CPU time of this process."""
-    end = time.process_time() + ms / 1000.0
-    while time.process_time() < end:
+    """Burn at least ``ms`` milliseconds of CPU time of this process and of wall time (another thread
+    of the process, e.g. a BLAS thread still spinning, can make the process's CPU time run faster
+    than the wall clock)."""
+    cpu_end, wall_end = time.process_time() + ms / 1000.0, time.perf_counter() + ms / 1000.0
+    while time.process_time() < cpu_end or time.perf_counter() < wall_end:
         pass
 
 
