@@ -891,14 +891,6 @@ class ProjectiveCamera(_CameraBase):
         return ProjectiveCamera(_check_params(p, 12, "ProjectiveCamera").reshape(3, 4))
 
     @classmethod
-    def _trusted(cls, P: np.ndarray) -> ProjectiveCamera:
-        """Construct without validation (no rank check). Superseded by :meth:`stepped` and
-        :meth:`reestimated`; nothing in the package calls it any more (fit/solver.py no longer does)."""
-        P = np.array(P, dtype=float).reshape(3, 4)
-        P.setflags(write=False)
-        return _unchecked(cls, P=P)
-
-    @classmethod
     def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
                  focal_length: float | None = None, principal_point: Any = None,
                  focal_range: tuple[float, float] | None = None, validate: bool = True) -> Self:
