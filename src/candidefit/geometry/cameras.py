@@ -97,7 +97,7 @@ def _frozen_array(value: Any, shape: tuple, name: str) -> np.ndarray:
     a = np.array(value, dtype=float)
     if a.shape != shape:
         raise InputError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise InputError(f"{name} contains NaN or infinite values")
     a.setflags(write=False)
     return a
@@ -129,6 +129,42 @@ def _unchecked(cls, **fields):
     for name, value in fields.items():
         object.__setattr__(obj, name, value)
     return obj
+
+
+#: :func:`has_full_rank` decides from the minors alone when ``‖C‖ / ‖P‖_F³`` exceeds this (far above
+#: the minors' rounding error, ~1e-15, and above ``matrix_rank``'s tolerance 4ε on σ₃/σ₁).
+_MINOR_RANK_TOL = 1e-8
+
+
+def has_full_rank(P: np.ndarray) -> bool:
+    """Whether a 3 x 4 camera matrix has rank 3, as ``np.linalg.matrix_rank(P) == 3`` decides it,
+    from its four 3 x 3 minors (H&Z §6.2.4: the camera centre ``C``) where they suffice.
+
+    By Cauchy–Binet ``‖C‖ = σ₁σ₂σ₃``, so ``σ₃/σ₁ ≥ ‖C‖ / ‖P‖_F³``: a ratio above
+    :data:`_MINOR_RANK_TOL` proves rank 3; below it the SVD (``matrix_rank``) decides.
+
+    Parameters
+    ----------
+    P : ndarray (3, 4)
+        Finite.
+
+    Returns
+    -------
+    bool
+    """
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = P.tolist()
+    # 2 x 2 minors of the last two rows, then the four 3 x 3 minors by expansion along the first row
+    m01, m02, m03 = b0 * c1 - b1 * c0, b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
+    m12, m13, m23 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1, b2 * c3 - b3 * c2
+    d0 = a1 * m23 - a2 * m13 + a3 * m12  # columns 1, 2, 3
+    d1 = a0 * m23 - a2 * m03 + a3 * m02  # columns 0, 2, 3
+    d2 = a0 * m13 - a1 * m03 + a3 * m01  # columns 0, 1, 3
+    d3 = a0 * m12 - a1 * m02 + a2 * m01  # columns 0, 1, 2
+    f2 = (a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3 + b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3
+          + c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3)
+    if math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3) > _MINOR_RANK_TOL * f2 * math.sqrt(f2):
+        return True
+    return bool(np.linalg.matrix_rank(P) >= 3)
 
 
 def _step(a: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -870,7 +906,7 @@ class ProjectiveCamera(_CameraBase):
 
     def __post_init__(self):
         P = _frozen_array(self.P, (3, 4), "P")
-        if np.linalg.matrix_rank(P) < 3:
+        if not has_full_rank(P):
             raise InputError("camera matrix P must have rank 3")
         object.__setattr__(self, "P", P)
 

@@ -22,7 +22,7 @@ from candidefit.geometry.cameras import (
     decompose_projective,
 )
 from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
-from candidefit.geometry.kernels import dlt_system
+from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
 __all__ = [
@@ -33,6 +33,10 @@ __all__ = [
 
 _COPLANAR_TOL = 1e-6  # relative smallest/largest singular value of centred points
 _NULLSPACE_TOL = 1e-10  # relative second-smallest singular value of the DLT matrix
+#: The relative gap (second-smallest eigenvalue of AᵀA over its trace) above which the DLT takes
+#: the inverse iteration's null vector (within about ε/gap ≈ 1e-12 of the SVD's, and no
+#: degeneracy possible) instead of an SVD (:func:`candidefit.geometry.kernels.dlt_null_vector`).
+_DLT_GAP = 1e-4
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,8 +88,10 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
 
     Both point sets are normalised isotropically (centroid at 0, mean distance sqrt(3) resp.
-    sqrt(2)), the homogeneous system ``A p = 0`` (two rows per point) is solved by SVD and the
-    normalisation is undone. The result is scaled so that ``|P[2, :3]| = 1`` and
+    sqrt(2)), the homogeneous system ``A p = 0`` (two rows per point) is solved -- its unit null
+    vector: by inverse iteration on ``AᵀA`` where the eigenvalue gap is certified
+    (:func:`candidefit.geometry.kernels.dlt_null_vector`, within about 1e-12 of the SVD's), else by
+    SVD -- and the normalisation is undone. The result is scaled so that ``|P[2, :3]| = 1`` and
     ``det P[:, :3] > 0``; then ``P[2] @ [X; 1]`` is the depth of ``X`` (positive in front).
 
     Parameters
@@ -121,22 +127,16 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     else:
         X, x = np.asarray(X, dtype=float), np.asarray(x, dtype=float)
         w = np.ones(len(X)) if weights is None else np.asarray(weights, dtype=float)
-    A, U, T = dlt_system(np.ascontiguousarray(X), np.ascontiguousarray(x), np.ascontiguousarray(w),
-                         weights is not None)
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    if s[-2] < _NULLSPACE_TOL * s[0]:
-        raise InputError(f"{what}: the correspondences do not determine a unique camera "
-                         "(degenerate configuration)")
-    Pn = Vt[-1].reshape(3, 4)
-    P = np.linalg.solve(T, Pn @ U)
-    n3 = np.linalg.norm(P[2, :3])
-    P = P / (n3 if n3 > 1e-12 * np.linalg.norm(P) else np.linalg.norm(P))
-    det = np.linalg.det(P[:, :3])
-    if abs(det) > 1e-12:
-        sign = np.sign(det)
-    else:  # affine-like: make the points' homogeneous coordinate positive
-        sign = np.sign(np.mean(np.column_stack([X, np.ones(len(X))]) @ P[2])) or 1.0
-    return P * sign
+    X = np.ascontiguousarray(X)
+    A, U, T = dlt_system(X, np.ascontiguousarray(x), np.ascontiguousarray(w), weights is not None)
+    p, certified = dlt_null_vector(A, _DLT_GAP)
+    if not certified:  # a small eigenvalue gap (or none): the SVD decides and solves
+        _, s, Vt = np.linalg.svd(A, full_matrices=False)
+        if s[-2] < _NULLSPACE_TOL * s[0]:
+            raise InputError(f"{what}: the correspondences do not determine a unique camera "
+                             "(degenerate configuration)")
+        p = Vt[-1]
+    return dlt_denormalised(p, U, T, X)
 
 
 def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float]:

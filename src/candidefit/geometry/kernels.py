@@ -18,7 +18,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["project_points", "linearize_points", "dlt_system", "interruptible"]
+__all__ = ["project_points", "linearize_points", "dlt_system", "dlt_null_vector", "dlt_denormalised",
+           "interruptible"]
 
 
 def _interruption_in(exc: BaseException) -> KeyboardInterrupt | None:
@@ -195,6 +196,165 @@ def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_ke
     return A, U, T
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky_shifted(M, shift):  # pragma: no cover - compiled
+    """The lower-triangular ``L`` with ``L Lᵀ = M − shift·I`` (Cholesky), or a (0, 0) array when
+    ``M − shift·I`` is not (numerically) positive definite."""
+    n = M.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = M[j, j] - shift
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return np.zeros((0, 0))
+        d = math.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return L
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cholesky_solve_in_place(L, y):  # pragma: no cover - compiled
+    """``y ← (L Lᵀ)⁻¹ y`` (forward, then back substitution)."""
+    n = L.shape[0]
+    for i in range(n):
+        s = y[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * y[k]
+        y[i] = s / L[i, i]
+
+
+#: Inverse iterations :func:`dlt_null_vector` makes at most before it gives up.
+_MAX_INVERSE_ITERATIONS = 100
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """The unit vector ``p`` minimising ``‖A p‖`` (the DLT's solution, H&Z Algorithm 7.1: the
+    right singular vector of A's smallest singular value) by inverse iteration on ``M = AᵀA``,
+    with a certificate of its accuracy.
+
+    The certificate is that the second-smallest eigenvalue of M is at least ``gap·tr(M)``
+    (Courant–Fischer: ``M + tr(M)·p pᵀ − gap·tr(M)·I`` has a Cholesky factor). Then the vector
+    is within about ``ε/gap`` of the SVD's, and A's second-smallest singular value is at least
+    ``√gap`` of its largest (no rank test can fail). Without it the caller uses the SVD.
+
+    Parameters
+    ----------
+    A : ndarray (R, 12)
+        The DLT system (:func:`dlt_system`).
+    gap : float
+        The relative eigenvalue gap to certify, in (0, 1).
+
+    Returns
+    -------
+    p : ndarray (12,)
+    certified : bool
+    """
+    n, m = A.shape
+    M = np.zeros((m, m))
+    for i in range(n):
+        for a in range(m):
+            ra = A[i, a]
+            if ra != 0.0:
+                for b in range(a, m):
+                    M[a, b] += ra * A[i, b]
+    tr = 0.0
+    for a in range(m):
+        tr += M[a, a]
+        for b in range(a):
+            M[a, b] = M[b, a]
+    p = np.full(m, 1.0 / math.sqrt(m))
+    if not (tr > 0.0 and math.isfinite(tr)):
+        return p, False
+    # M + δ·I, δ far above M's rounding and far below gap·tr(M): the same eigenvectors
+    L = _cholesky_shifted(M, -1e-12 * tr)
+    if L.shape[0] == 0:
+        return p, False
+    y = np.empty(m)
+    settled = -1
+    for _ in range(_MAX_INVERSE_ITERATIONS):
+        y[:] = p
+        _cholesky_solve_in_place(L, y)
+        norm = math.sqrt(np.dot(y, y))
+        change = 0.0
+        for a in range(m):
+            y[a] /= norm
+            change = max(change, abs(y[a] - p[a]))
+        p[:] = y
+        if settled < 0 and change <= 1e-14:
+            settled = 0
+        if settled >= 0:
+            settled += 1
+            if settled > 2:  # two more after the change settled at rounding level
+                break
+    if settled <= 2:
+        return p, False
+    D = M.copy()
+    for a in range(m):
+        for b in range(m):
+            D[a, b] += tr * p[a] * p[b]
+    return p, _cholesky_shifted(D, gap * tr).shape[0] == m
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """The camera of the normalised DLT's solution ``p`` (H&Z Algorithm 7.1, last step):
+    ``P = T⁻¹ P̃ U`` (``P̃`` = p row-major), scaled so that ``‖P[2, :3]‖ = 1`` (or ``‖P‖ = 1``
+    for an affine-like P) with ``det P[:, :3] > 0`` (else the points' mean depth positive).
+
+    Parameters
+    ----------
+    p : ndarray (12,)
+    U : ndarray (4, 4)
+    T : ndarray (3, 3)
+        The normalisations of :func:`dlt_system` (T an isotropic similarity).
+    X : ndarray (N, 3)
+        The 3D points (for the sign of an affine-like P).
+
+    Returns
+    -------
+    ndarray (3, 4)
+    """
+    B = np.empty((3, 4))
+    for r in range(3):
+        for c in range(4):
+            s = 0.0
+            for k in range(4):
+                s += p[4 * r + k] * U[k, c]
+            B[r, c] = s
+    P = np.empty((3, 4))
+    for c in range(4):  # back substitution with the upper-triangular T
+        P[2, c] = B[2, c]
+        P[1, c] = (B[1, c] - T[1, 2] * P[2, c]) / T[1, 1]
+        P[0, c] = (B[0, c] - T[0, 1] * P[1, c] - T[0, 2] * P[2, c]) / T[0, 0]
+    n3 = math.sqrt(P[2, 0] * P[2, 0] + P[2, 1] * P[2, 1] + P[2, 2] * P[2, 2])
+    nP = math.sqrt(np.sum(P * P))
+    P /= n3 if n3 > 1e-12 * nP else nP
+    det = (P[0, 0] * (P[1, 1] * P[2, 2] - P[1, 2] * P[2, 1]) - P[0, 1] * (P[1, 0] * P[2, 2] - P[1, 2] * P[2, 0])
+           + P[0, 2] * (P[1, 0] * P[2, 1] - P[1, 1] * P[2, 0]))
+    if abs(det) > 1e-12:
+        sign = 1.0 if det > 0 else -1.0
+    else:  # affine-like: make the points' homogeneous coordinate positive
+        depth = 0.0
+        for i in range(X.shape[0]):
+            depth += X[i, 0] * P[2, 0] + X[i, 1] * P[2, 1] + X[i, 2] * P[2, 2] + P[2, 3]
+        sign = -1.0 if depth < 0 else 1.0
+    return P * sign
+
+
 project_points = interruptible(project_points)
 linearize_points = interruptible(linearize_points)
 dlt_system = interruptible(dlt_system)
+dlt_null_vector = interruptible(dlt_null_vector)
+dlt_denormalised = interruptible(dlt_denormalised)
