@@ -101,7 +101,8 @@ def test_denormalised_undoes_the_normalisations():
     p = np.linalg.svd(A)[2][-1]
     want = _svd_dlt(X, x)
     for sign in (1.0, -1.0):
-        np.testing.assert_allclose(GK.dlt_denormalised(sign * p, U, T, X), want, rtol=0, atol=1e-13 * np.abs(want).max())
+        np.testing.assert_allclose(GK.dlt_denormalised(sign * p, U, T, X), want, rtol=0,
+                                   atol=1e-13 * np.abs(want).max())
     affine = np.r_[rng.normal(size=8), 0.0, 0.0, 0.0, -1.0]  # P̃[2] = [0, 0, 0, -1]
     P = GK.dlt_denormalised(affine, U, T, X)
     ref = np.linalg.solve(T, affine.reshape(3, 4) @ U)
