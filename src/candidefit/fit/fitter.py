@@ -594,9 +594,9 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     distance to the feature points, ``g(T̂)`` (Eq. 9) and the fold counts."""
     proj = state.camera.project(state.model_points)
     d = proj - pb.f
-    mse = float(np.mean(np.sum(d * d, axis=1)))
+    mse = float(np.add.reduce(np.add.reduce(d * d, axis=1))) / len(d)  # np.mean(np.sum(..)), the same digits
     p = state.p
-    return proj, mse, pb.setup.prior.measures(p) if np.all(np.isfinite(p)) else (math.nan, 0, math.nan)
+    return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
 def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float,
@@ -631,6 +631,8 @@ class _Prepared:
     contour: str
     focal_length: float | None
     parameter_fields: dict
+    #: the basis ``[S A]`` (N, 3, K) as a (3N, K) matrix (a view)
+    basis_rows: np.ndarray
 
     @classmethod
     def of(cls, fitter: Fitter, setup: FitSetup) -> _Prepared:
@@ -659,7 +661,7 @@ class _Prepared:
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
         return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
                    options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, fields)
+                   options.focal_length, fields, setup.basis.reshape(-1, K))
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
@@ -684,7 +686,8 @@ class _Prepared:
             lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.lambda_c,
             contour=self.contour, fit_warnings=out.warnings)
         model = self.model
-        mesh = FitMesh(v_hat=model.vertices + (self.setup.basis @ p), triangles=model.triangles,
+        v_hat = model.vertices + (self.basis_rows @ p).reshape(-1, 3)  # Eq. 1, one matrix-vector product
+        mesh = FitMesh(v_hat=v_hat, triangles=model.triangles,
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy())
         return FitResult(method=self.method_name, camera=out.camera, parameters=parameters,

@@ -149,8 +149,9 @@ class _Solver:
         return self.term.n_flipped(self.e1, self.e2)
 
     def landmark_cost(self, camera=None, X=None) -> float:
+        """The landmark term of Eq. 10, ``Σ‖P(X_i) − f_i‖²`` (by default the current camera and points)."""
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
-        return float(np.einsum("ij,ij->", d, d))
+        return float(np.vdot(d, d))
 
     def prior_value(self, e1=None, e2=None) -> float:
         """The prior ``g`` (the chosen :class:`~candidefit.fit.prior.PriorTerm`) over all triangles."""
@@ -182,7 +183,7 @@ class _Solver:
                                                        self._prior_args, self._outline, self.p, self.sweeps)
         H, g, c, *first = linearized_step(x, Jx, Jc, B, *rows, self.f, nc, lam, e1, e2, *pa, *self._ridge_args, bcols,
                                           bptr, self.mu, sweeps, X, p, setup.free, *outline)
-        p_free = p[setup.free]
+        p_free = p[setup.free] if self.ridge is not None else None
         if cost is None:
             cost = c + lam * self.g_value if lam else c  # the prior over all triangles
         self._x2 = None
@@ -202,7 +203,7 @@ class _Solver:
             except InputError:
                 return None
             dp = delta[nc:]
-            r_new = self.ridge_value(p_free + dp)
+            r_new = self.ridge_value(p_free + dp) if p_free is not None else 0.0
             c_new = self.landmark_cost(cam_new, X_new) + r_new
             if lam:
                 c_new += lam * g_new

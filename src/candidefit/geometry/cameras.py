@@ -88,6 +88,12 @@ def _points(X: Any) -> np.ndarray:
     return X
 
 
+def _plain_points(X: Any) -> bool:
+    """Whether X is already what the compiled kernels take: a C-contiguous (N, 3) float64 array."""
+    return (type(X) is np.ndarray and X.ndim == 2 and X.shape[1] == 3 and X.dtype == np.float64
+            and X.flags.c_contiguous)
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
     a.setflags(write=False)
     return a
@@ -1020,6 +1026,8 @@ class ProjectiveCamera(_CameraBase):
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2) (the compiled
         :func:`candidefit.geometry.kernels.project_points`)."""
+        if _plain_points(X):  # the solver's case: no conversion or reshaping
+            return project_points(self.P, X)
         X = _points(X)
         x = project_points(self.P, np.ascontiguousarray(X.reshape(-1, 3)))
         return x.reshape(X.shape[:-1] + (2,))
@@ -1042,6 +1050,8 @@ class ProjectiveCamera(_CameraBase):
         J_points : ndarray (..., N, 2, 3)
         J_params : ndarray (..., N, 2, 12)
         """
+        if _plain_points(X):  # the solver's case: no conversion or reshaping
+            return linearize_points(self.P, X)
         X = _points(X)
         lead = X.shape[:-1]
         x, Jx, Jp = linearize_points(self.P, np.ascontiguousarray(X.reshape(-1, 3)))
@@ -1134,7 +1144,7 @@ class ProjectiveCamera(_CameraBase):
         X = _points(X)
         depth = X @ self.P[2, :3] + self.P[2, 3]
         n_neg = int(np.count_nonzero(depth <= 0))
-        if 0 < n_neg < len(X) or not np.all(depth != 0):
+        if 0 < n_neg < len(X) or not (depth != 0).all():
             return [f"the camera's principal plane cuts through the face: {min(n_neg, len(X) - n_neg)} of "
                     f"{len(X)} fitted model points lie on its other side (their projections pass through infinity)"]
         return []
