@@ -1,0 +1,87 @@
+"""Fits of the bench faces match a digest recorded on main before the Python path of a fit was
+made leaner (issue 11, commit fa2bbbe): every method, both contour modes, 5 faces.
+
+The digest holds, per fit, the iterations, ``converged``, ``e_flip``, the warning codes, ``mse``,
+the prior's value, the camera's parameters and the parameters ``[s; a]`` (13 significant digits).
+The counts and codes must be equal; the numbers agree within 1e-9 relative (to the largest
+magnitude of each array) -- except the parameters of ``DLT``: without prior and subsets the shape
+is a nearly flat direction of Eq. 10, where a change in the last digit of the start camera moves it
+by ~1e-8 relative (its camera and error move by less than 1e-11), so they get 1e-6.
+
+Re-record (on the commit the digest is to describe): ``python tests/test_fit_digest.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+PATH = Path(__file__).parent / "fit_digest.json"
+N_FACES = 5
+CONTOURS = ("dynamic", "fixed")
+#: relative tolerance of the parameters per method (default 1e-9), see the module docstring
+PARAMETER_RTOL = {"DLT": 1e-6}
+
+
+def _digits(values) -> list[float]:
+    """``values`` rounded to 13 significant digits (the digest's precision)."""
+    return [float(f"{v:.13g}") for v in np.asarray(values, dtype=float).ravel()]
+
+
+def _fits(model, faces, method: str, contour: str) -> list[dict]:
+    from candidefit.evaluation.bench import IMAGE_SIZE
+    from candidefit.fit.fitter import Fitter
+
+    fitter = Fitter(model, "ibug68", method=method, contour=contour)
+    out = []
+    for x in faces:
+        r = fitter.fit(x, image_size=IMAGE_SIZE)
+        d = r.diagnostics
+        out.append({"iterations": d.iterations, "converged": bool(d.converged), "e_flip": int(d.e_flip),
+                    "warnings": list(r.warning_codes), "mse": d.mse_px2, "prior": d.prior,
+                    "camera": _digits(r.camera.params),
+                    "parameters": _digits(np.r_[r.parameters.shape, r.parameters.animation])})
+    return out
+
+
+def _record() -> dict:
+    from candidefit.evaluation.bench import benchmark_faces
+    from candidefit.fit.options import METHODS
+    from candidefit.model.lookup import load_model
+
+    model = load_model()
+    _, faces = benchmark_faces(model, n=N_FACES)
+    return {f"{m}/{c}": _fits(model, faces, m, c) for m in METHODS for c in CONTOURS}
+
+
+def _rel(got, want) -> float:
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    assert got.shape == want.shape
+    return float(np.max(np.abs(got - want), initial=0.0) / max(np.max(np.abs(want), initial=0.0), 1e-300))
+
+
+DIGEST = json.loads(PATH.read_text()) if PATH.exists() else {}
+
+
+@pytest.mark.parametrize("case", sorted(DIGEST))
+def test_fits_match_the_recorded_digest(model, case):
+    from candidefit.evaluation.bench import benchmark_faces
+
+    method, contour = case.split("/")
+    _, faces = benchmark_faces(model, n=N_FACES)
+    got = _fits(model, faces, method, contour)
+    for g, w in zip(got, DIGEST[case], strict=True):
+        assert [g[k] for k in ("iterations", "converged", "e_flip", "warnings")] == \
+               [w[k] for k in ("iterations", "converged", "e_flip", "warnings")]
+        for key in ("mse", "prior", "camera"):
+            assert _rel(g[key], w[key]) <= 1e-9, key
+        assert _rel(g["parameters"], w["parameters"]) <= PARAMETER_RTOL.get(method, 1e-9)
+
+
+if __name__ == "__main__":  # re-record
+    PATH.write_text(json.dumps(_record()) + "\n")
+    sys.exit(0)
