@@ -29,6 +29,7 @@ __all__ = [
     "FOCAL_RANGE",
     "MAX_YAW_DEG",
     "rms_radius",
+    "centred_points",
     "numeric_warnings",
     "fit_checks",
     "pose_checks",
@@ -96,16 +97,24 @@ class FitWarning(str):
         return str.split(self, ": ", 1)[1]
 
 
-def rms_radius(points: np.ndarray) -> float:
+def rms_radius(points: np.ndarray, centred: np.ndarray | None = None) -> float:
     """RMS distance of points (M, 2) from their centroid, ``sqrt(mean ‖f − f̄‖²)`` (scaled
-    first, so that tiny or huge coordinates neither underflow nor overflow)."""
+    first, so that tiny or huge coordinates neither underflow nor overflow); ``centred``:
+    ``points − f̄`` (:func:`centred_points`), when the caller has it already."""
     n = len(points)
-    d = points - (np.add.reduce(points, axis=0) / n if n else points.mean(axis=0))  # = points.mean(axis=0)
+    d = centred if centred is not None else centred_points(points)
     m = float(np.abs(d).max(initial=0.0))
     if not m > 0:
         return 0.0 if m == 0 else math.nan
     d = d / m
     return m * float(math.sqrt(float(np.add.reduce(np.add.reduce(d * d, axis=1))) / n))
+
+
+def centred_points(points: np.ndarray) -> np.ndarray:
+    """``points − mean(points, axis=0)`` (the mean by ``np.add.reduce``: NumPy's digits, without
+    ``np.mean``'s overhead)."""
+    n = len(points)
+    return points - (np.add.reduce(points, axis=0) / n if n else points.mean(axis=0))
 
 
 @contextmanager

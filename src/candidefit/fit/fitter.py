@@ -97,19 +97,20 @@ def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
     InputError (``param='landmarks'``) when they are too close together for their coordinates'
     precision, or (nearly) on one line; names the check and, when one point alone spoils the
     spread, that point (``indices``: their scheme indices)."""
-    rho = checks.rms_radius(f)
-    _check_spread_of(f, indices, rho)
+    centred = checks.centred_points(f)
+    rho = checks.rms_radius(f, centred)
+    _check_spread_of(f, indices, rho, centred)
     return rho
 
 
-def _check_spread_of(f: np.ndarray, indices: np.ndarray, rho: float) -> None:
-    """:func:`_check_spread` with the RMS radius ``rho`` of ``f``."""
+def _check_spread_of(f: np.ndarray, indices: np.ndarray, rho: float, centred: np.ndarray | None = None) -> None:
+    """:func:`_check_spread` with the RMS radius ``rho`` of ``f`` (and ``f − f̄``, if known)."""
     need = max(MIN_RADIUS_PX, MIN_RELATIVE_SPREAD * float(np.abs(f).max()))
     if not rho >= need:
         raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
                          f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
                          "(check 'spread': are they in pixels?)", param="landmarks")
-    c = (f - np.add.reduce(f, axis=0) / len(f)) / rho  # centred (f.mean(axis=0), the same digits), scaled
+    c = (centred if centred is not None else checks.centred_points(f)) / rho  # centred, scaled
     # the usual case first: the 2x2 scatter's eigenvalues are the squared singular values; its
     # rounding error (~1e-16 of the largest) cannot move a ratio this far above 1e-6 to below it
     (sxx, sxy), (_, syy) = c.T @ c

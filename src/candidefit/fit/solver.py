@@ -101,7 +101,7 @@ class _Solver:
         self.rn = np.empty(n, dtype=np.int64)
         self.p_fixed = self.p.copy()
         self.p_fixed[self.setup.free] = 0.0
-        self.has_fixed = bool(np.any(self.p_fixed))
+        self.has_fixed = bool(self.p_fixed.any())
         self.refresh_rows(np.arange(n))
         self.e1, self.e2 = self.setup.prior.edges(self.p)
         self.g_value = self.term.value(self.e1, self.e2) if self.lam else 0.0
