@@ -88,10 +88,13 @@ def _points(X: Any) -> np.ndarray:
     return X
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _plain_points(X: Any) -> bool:
-    """Whether X is already what the compiled kernels take: a C-contiguous (N, 3) float64 array."""
-    return (type(X) is np.ndarray and X.ndim == 2 and X.shape[1] == 3 and X.dtype == np.float64
-            and X.flags.c_contiguous)
+    """Whether X is already what the compiled kernels take: a C-contiguous (N, 3) float64 array
+    (an equal dtype that is another object merely takes the general path)."""
+    return type(X) is np.ndarray and X.dtype is _FLOAT64 and X.shape[1:] == (3,) and X.strides == (24, 8)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
