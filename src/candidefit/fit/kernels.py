@@ -214,14 +214,25 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w
             ndc = n[0] * dc0 + n[1] * dc1 + n[2] * dc2
             dn0, dn1, dn2 = (dc0 - n[0] * ndc) / nrm, (dc1 - n[1] * ndc) / nrm, (dc2 - n[2] * ndc) / nrm
             Jn[a, 0], Jn[a, 1], Jn[a, 2] = wk * dn0, wk * dn1, wk * dn2
-            Jh[a] = -w_h * (n_bar[k, 0] * dn0 + n_bar[k, 1] * dn1 + n_bar[k, 2] * dn2) if active else 0.0
-        rh = w_h * h if active else 0.0
-        for a in range(m):
-            ca = off + cols[p0 + a]
-            g[ca] += lam * (Jn[a, 0] * d0 + Jn[a, 1] * d1 + Jn[a, 2] * d2 + Jh[a] * rh)
-            for b in range(a, m):
-                cb = off + cols[p0 + b]
-                H[ca, cb] += lam * (Jn[a, 0] * Jn[b, 0] + Jn[a, 1] * Jn[b, 1] + Jn[a, 2] * Jn[b, 2] + Jh[a] * Jh[b])
+            if active:
+                Jh[a] = -w_h * (n_bar[k, 0] * dn0 + n_bar[k, 1] * dn1 + n_bar[k, 2] * dn2)
+        if active:
+            rh = w_h * h
+            for a in range(m):
+                ca = off + cols[p0 + a]
+                g[ca] += lam * (Jn[a, 0] * d0 + Jn[a, 1] * d1 + Jn[a, 2] * d2 + Jh[a] * rh)
+                Ha = H[ca]
+                for b in range(a, m):
+                    Ha[off + cols[p0 + b]] += lam * (Jn[a, 0] * Jn[b, 0] + Jn[a, 1] * Jn[b, 1] + Jn[a, 2] * Jn[b, 2]
+                                                     + Jh[a] * Jh[b])
+        else:  # the hinge's row is zero: its products add exactly nothing (H is never −0)
+            for a in range(m):
+                ca = off + cols[p0 + a]
+                j0, j1, j2 = Jn[a, 0], Jn[a, 1], Jn[a, 2]
+                g[ca] += lam * (j0 * d0 + j1 * d1 + j2 * d2)
+                Ha = H[ca]
+                for b in range(a, m):
+                    Ha[off + cols[p0 + b]] += lam * (j0 * Jn[b, 0] + j1 * Jn[b, 1] + j2 * Jn[b, 2])
 
 
 # ------------------------------------------------------------------------------------------
@@ -275,30 +286,47 @@ def _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, col
     H = np.zeros((N, N))
     g = np.zeros(N)
     row = np.empty(N)
+    cam = np.empty(max(nc, 1), dtype=np.int64)  # the row's nonzero camera columns
     cost = 0.0
     for i in range(n):
         m = rn[i]  # the free parameters that move this point: rcols[i, :m]
         for a in range(2):
             r = x[i, a] - f[i, a]
             cost += r * r
+            finite = True
             for k in range(nc):
-                row[k] = Jc[i, a, k]
+                v = Jc[i, a, k]
+                row[k] = v
+                finite = finite and math.isfinite(v)
             for k in range(m):
                 j = rcols[i, k]
-                row[nc + k] = Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j]
-            for k1 in range(nc):  # the camera's rows: the camera block, then its parameter columns
+                v = Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j]
+                row[nc + k] = v
+                finite = finite and math.isfinite(v)
+            # a zero camera entry adds exactly nothing when the row is finite (H is never −0):
+            # skipped (the projective camera's rows have 4 of its 12 zero)
+            nz = 0
+            for k in range(nc):
+                if row[k] != 0.0 or not finite:
+                    cam[nz] = k
+                    nz += 1
+            for t1 in range(nz):  # the camera's rows: the camera block, then its parameter columns
+                k1 = cam[t1]
                 v1 = row[k1]
                 g[k1] += v1 * r
-                for k2 in range(k1, nc):
-                    H[k1, k2] += v1 * row[k2]
+                Hk = H[k1]
+                for t2 in range(t1, nz):
+                    k2 = cam[t2]
+                    Hk[k2] += v1 * row[k2]
                 for k2 in range(m):
-                    H[k1, nc + rcols[i, k2]] += v1 * row[nc + k2]
+                    Hk[nc + rcols[i, k2]] += v1 * row[nc + k2]
             for k1 in range(m):
                 c1 = nc + rcols[i, k1]
                 v1 = row[nc + k1]
                 g[c1] += v1 * r
+                Hc = H[c1]
                 for k2 in range(k1, m):
-                    H[c1, nc + rcols[i, k2]] += v1 * row[nc + k2]
+                    Hc[nc + rcols[i, k2]] += v1 * row[nc + k2]
     if lam != 0.0 and tri.size > 0:
         _prior_normal_equations(H, g, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0)
     for a in range(N):
@@ -312,11 +340,11 @@ def _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, col
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cholesky_solve(A, b, x):  # pragma: no cover - compiled
+def _cholesky_solve(A, b, x, L):  # pragma: no cover - compiled
     """Solves ``A x = b`` for symmetric positive definite A (m, m) by Cholesky ``A = LLᵀ``;
-    returns False (x undefined) when A is not positive definite."""
+    returns False (x undefined) when A is not positive definite. ``L`` (at least (m, m)) is a
+    work array: only its lower triangle is written and read."""
     m = A.shape[0]
-    L = np.zeros((m, m))
     for j in range(m):
         s = A[j, j]
         for k in range(j):
@@ -347,7 +375,8 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
     ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
     when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel), ``sweeps``
-    passes; ``ε = 1e-10·max(max diag H, 1e-12)``.
+    passes; ``ε = 1e-10·max(max diag H, 1e-12)``. In the last pass ``g`` is updated only in the
+    columns a later block reads.
 
     Parameters
     ----------
@@ -364,6 +393,7 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
         ``δ``.
     """
     N = H.shape[0]
+    nb = ptr.size - 1
     dmax = 0.0
     for i in range(N):
         if H[i, i] > dmax or H[i, i] != H[i, i]:
@@ -373,26 +403,44 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     floor = 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
     delta = np.zeros(N)
     gc = g.copy()
-    for _ in range(sweeps):
-        for b in range(ptr.size - 1):
+    m_max = 0
+    last = np.full(N, -1, dtype=np.int64)  # the last block that reads each column
+    for b in range(nb):
+        m_max = max(m_max, ptr[b + 1] - ptr[b])
+        for k in range(ptr[b], ptr[b + 1]):
+            last[cols[k]] = b
+    Hb = np.empty((m_max, m_max))
+    Lt = np.empty((m_max, m_max))
+    rhs = np.empty(m_max)
+    db = np.empty(m_max)
+    upd = np.empty(N, dtype=np.int64)
+    for sweep in range(sweeps):
+        final = sweep == sweeps - 1
+        for b in range(nb):
             c = cols[ptr[b]:ptr[b + 1]]
             m = c.size
-            Hb = np.empty((m, m))
-            rhs = np.empty(m)
+            A = Hb[:m, :m]
             for i in range(m):
                 rhs[i] = gc[c[i]]
                 for j in range(m):
-                    Hb[i, j] = H[c[i], c[j]]
-                Hb[i, i] += mu * H[c[i], c[i]] + floor
-            db = np.empty(m)
-            if not _cholesky_solve(Hb, rhs, db):
-                with objmode(db="float64[:]"):  # not positive definite (rare): NumPy's least squares
-                    db = np.linalg.lstsq(Hb, rhs, rcond=None)[0]
+                    A[i, j] = H[c[i], c[j]]
+                A[i, i] += mu * H[c[i], c[i]] + floor
+            if not _cholesky_solve(A, rhs, db, Lt):
+                with objmode(sol="float64[:]"):  # not positive definite (rare): NumPy's least squares
+                    sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
+                db[:m] = sol
+            n_upd = 0
+            for i in range(N):  # the columns of g read after this block
+                if not final or last[i] > b:
+                    upd[n_upd] = i
+                    n_upd += 1
             for j in range(m):
                 d = -db[j]
                 delta[c[j]] += d
-                for i in range(N):  # (H is symmetric: its row, contiguous, is the column)
-                    gc[i] += H[c[j], i] * d
+                Hj = H[c[j]]  # (H is symmetric: its row, contiguous, is the column)
+                for t in range(n_upd):
+                    i = upd[t]
+                    gc[i] += Hj[i] * d
     return delta
 
 
