@@ -186,53 +186,59 @@ def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_ke
 def _prior_normal_equations(H, g, off, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0):  # pragma: no cover
     """Adds ``λ·JᵀJ`` and ``λ·Jᵀr`` of the prior residuals (upper triangle of H) at offset ``off``.
 
-    ``∂n̂/∂p_j = (I − n̂n̂ᵀ)/‖c‖ · (∂e1/∂p_j × e2 + e1 × ∂e2/∂p_j)`` per triangle and parameter."""
+    ``∂n̂/∂p_j = (I − n̂n̂ᵀ)/‖c‖ · (∂e1/∂p_j × e2 + e1 × ∂e2/∂p_j)`` per triangle and parameter
+    (a triangle's rows of J kept by component, ``J0, J1, J2``, contiguous over its parameters)."""
     n = np.empty(3)
     m_max = 0
     for q in range(tri.size):
         m_max = max(m_max, ptr[q + 1] - ptr[q])
-    Jn = np.empty((m_max, 3))
+    J0 = np.empty(m_max)
+    J1 = np.empty(m_max)
+    J2 = np.empty(m_max)
     Jh = np.empty(m_max)
+    cc = np.empty(m_max, dtype=np.int64)  # the triangle's columns of H
     for q in range(tri.size):
         k = tri[q]
         nrm = _unit_normal(e1, e2, k, n)
+        n0, n1, n2 = n[0], n[1], n[2]
+        nb0, nb1, nb2 = n_bar[k, 0], n_bar[k, 1], n_bar[k, 2]
         wk = w[k]
-        d0, d1, d2 = wk * (n[0] - n_bar[k, 0]), wk * (n[1] - n_bar[k, 1]), wk * (n[2] - n_bar[k, 2])
-        h = cos0 - (n[0] * n_bar[k, 0] + n[1] * n_bar[k, 1] + n[2] * n_bar[k, 2])
+        d0, d1, d2 = wk * (n0 - nb0), wk * (n1 - nb1), wk * (n2 - nb2)
+        h = cos0 - (n0 * nb0 + n1 * nb1 + n2 * nb2)
         active = w_h != 0.0 and h > 0.0
         p0 = ptr[q]
         m = ptr[q + 1] - p0
         a1x, a1y, a1z = e1[k, 0], e1[k, 1], e1[k, 2]
         a2x, a2y, a2z = e2[k, 0], e2[k, 1], e2[k, 2]
         for a in range(m):
+            cc[a] = off + cols[p0 + a]
             b1x, b1y, b1z = de[p0 + a, 0], de[p0 + a, 1], de[p0 + a, 2]
             b2x, b2y, b2z = de[p0 + a, 3], de[p0 + a, 4], de[p0 + a, 5]
             # dc = de1 × e2 + e1 × de2
             dc0 = (b1y * a2z - b1z * a2y) + (a1y * b2z - a1z * b2y)
             dc1 = (b1z * a2x - b1x * a2z) + (a1z * b2x - a1x * b2z)
             dc2 = (b1x * a2y - b1y * a2x) + (a1x * b2y - a1y * b2x)
-            ndc = n[0] * dc0 + n[1] * dc1 + n[2] * dc2
-            dn0, dn1, dn2 = (dc0 - n[0] * ndc) / nrm, (dc1 - n[1] * ndc) / nrm, (dc2 - n[2] * ndc) / nrm
-            Jn[a, 0], Jn[a, 1], Jn[a, 2] = wk * dn0, wk * dn1, wk * dn2
+            ndc = n0 * dc0 + n1 * dc1 + n2 * dc2
+            dn0, dn1, dn2 = (dc0 - n0 * ndc) / nrm, (dc1 - n1 * ndc) / nrm, (dc2 - n2 * ndc) / nrm
+            J0[a], J1[a], J2[a] = wk * dn0, wk * dn1, wk * dn2
             if active:
-                Jh[a] = -w_h * (n_bar[k, 0] * dn0 + n_bar[k, 1] * dn1 + n_bar[k, 2] * dn2)
+                Jh[a] = -w_h * (nb0 * dn0 + nb1 * dn1 + nb2 * dn2)
         if active:
             rh = w_h * h
             for a in range(m):
-                ca = off + cols[p0 + a]
-                g[ca] += lam * (Jn[a, 0] * d0 + Jn[a, 1] * d1 + Jn[a, 2] * d2 + Jh[a] * rh)
+                ca = cc[a]
+                g[ca] += lam * (J0[a] * d0 + J1[a] * d1 + J2[a] * d2 + Jh[a] * rh)
                 Ha = H[ca]
                 for b in range(a, m):
-                    Ha[off + cols[p0 + b]] += lam * (Jn[a, 0] * Jn[b, 0] + Jn[a, 1] * Jn[b, 1] + Jn[a, 2] * Jn[b, 2]
-                                                     + Jh[a] * Jh[b])
+                    Ha[cc[b]] += lam * (J0[a] * J0[b] + J1[a] * J1[b] + J2[a] * J2[b] + Jh[a] * Jh[b])
         else:  # the hinge's row is zero: its products add exactly nothing (H is never −0)
             for a in range(m):
-                ca = off + cols[p0 + a]
-                j0, j1, j2 = Jn[a, 0], Jn[a, 1], Jn[a, 2]
+                ca = cc[a]
+                j0, j1, j2 = J0[a], J1[a], J2[a]
                 g[ca] += lam * (j0 * d0 + j1 * d1 + j2 * d2)
                 Ha = H[ca]
                 for b in range(a, m):
-                    Ha[off + cols[p0 + b]] += lam * (j0 * Jn[b, 0] + j1 * Jn[b, 1] + j2 * Jn[b, 2])
+                    Ha[cc[b]] += lam * (j0 * J0[b] + j1 * J1[b] + j2 * J2[b])
 
 
 # ------------------------------------------------------------------------------------------
@@ -351,12 +357,24 @@ def _cholesky_solve(A, b, x, L):  # pragma: no cover - compiled
             s -= L[j, k] * L[j, k]
         if not s > 0.0:
             return False
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, m):
+        ljj = math.sqrt(s)
+        L[j, j] = ljj
+        i = j + 1
+        while i + 3 < m:  # four rows at a time: four independent sums, each in its own order
+            s0, s1, s2, s3 = A[i, j], A[i + 1, j], A[i + 2, j], A[i + 3, j]
+            for k in range(j):
+                ljk = L[j, k]
+                s0 -= L[i, k] * ljk
+                s1 -= L[i + 1, k] * ljk
+                s2 -= L[i + 2, k] * ljk
+                s3 -= L[i + 3, k] * ljk
+            L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 / ljj, s1 / ljj, s2 / ljj, s3 / ljj
+            i += 4
+        for i in range(i, m):
             s = A[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
-            L[i, j] = s / L[j, j]
+            L[i, j] = s / ljj
     for i in range(m):  # L y = b
         s = b[i]
         for k in range(i):
