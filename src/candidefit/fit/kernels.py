@@ -291,48 +291,46 @@ def _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, col
     N = nc + F
     H = np.zeros((N, N))
     g = np.zeros(N)
-    row = np.empty(N)
-    cam = np.empty(max(nc, 1), dtype=np.int64)  # the row's nonzero camera columns
+    u = np.empty(N)  # the point's two rows of J: its camera columns, then its parameter columns
+    v = np.empty(N)
+    hc = np.empty(max(F, 1), dtype=np.int64)  # the point's parameter columns of H
     cost = 0.0
     for i in range(n):
         m = rn[i]  # the free parameters that move this point: rcols[i, :m]
-        for a in range(2):
-            r = x[i, a] - f[i, a]
-            cost += r * r
-            finite = True
-            for k in range(nc):
-                v = Jc[i, a, k]
-                row[k] = v
-                finite = finite and math.isfinite(v)
-            for k in range(m):
-                j = rcols[i, k]
-                v = Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j]
-                row[nc + k] = v
-                finite = finite and math.isfinite(v)
-            # a zero camera entry adds exactly nothing when the row is finite (H is never −0):
-            # skipped (the projective camera's rows have 4 of its 12 zero)
-            nz = 0
-            for k in range(nc):
-                if row[k] != 0.0 or not finite:
-                    cam[nz] = k
-                    nz += 1
-            for t1 in range(nz):  # the camera's rows: the camera block, then its parameter columns
-                k1 = cam[t1]
-                v1 = row[k1]
-                g[k1] += v1 * r
-                Hk = H[k1]
-                for t2 in range(t1, nz):
-                    k2 = cam[t2]
-                    Hk[k2] += v1 * row[k2]
-                for k2 in range(m):
-                    Hk[nc + rcols[i, k2]] += v1 * row[nc + k2]
-            for k1 in range(m):
-                c1 = nc + rcols[i, k1]
-                v1 = row[nc + k1]
-                g[c1] += v1 * r
-                Hc = H[c1]
-                for k2 in range(k1, m):
-                    Hc[nc + rcols[i, k2]] += v1 * row[nc + k2]
+        # both rows at once: every entry gets the x row's product, then the y row's (the order
+        # of the row-by-row sum)
+        r0, r1 = x[i, 0] - f[i, 0], x[i, 1] - f[i, 1]
+        cost += r0 * r0
+        cost += r1 * r1
+        for k in range(nc):
+            u[k], v[k] = Jc[i, 0, k], Jc[i, 1, k]
+        for k in range(m):
+            j = rcols[i, k]
+            hc[k] = nc + j
+            u[nc + k] = Jx[i, 0, 0] * B[i, 0, j] + Jx[i, 0, 1] * B[i, 1, j] + Jx[i, 0, 2] * B[i, 2, j]
+            v[nc + k] = Jx[i, 1, 0] * B[i, 0, j] + Jx[i, 1, 1] * B[i, 1, j] + Jx[i, 1, 2] * B[i, 2, j]
+        for k1 in range(nc):  # the camera's rows: the camera block, then its parameter columns
+            u1, v1 = u[k1], v[k1]
+            gk = g[k1] + u1 * r0
+            g[k1] = gk + v1 * r1
+            Hk = H[k1]
+            for k2 in range(k1, nc):
+                h = Hk[k2] + u1 * u[k2]
+                Hk[k2] = h + v1 * v[k2]
+            for k2 in range(m):
+                c2 = hc[k2]
+                h = Hk[c2] + u1 * u[nc + k2]
+                Hk[c2] = h + v1 * v[nc + k2]
+        for k1 in range(m):
+            c1 = hc[k1]
+            u1, v1 = u[nc + k1], v[nc + k1]
+            gk = g[c1] + u1 * r0
+            g[c1] = gk + v1 * r1
+            Hc = H[c1]
+            for k2 in range(k1, m):
+                c2 = hc[k2]
+                h = Hc[c2] + u1 * u[nc + k2]
+                Hc[c2] = h + v1 * v[nc + k2]
     if lam != 0.0 and tri.size > 0:
         _prior_normal_equations(H, g, nc, lam, e1, e2, tri, ptr, cols, de, n_bar, w, w_h, cos0)
     for a in range(N):
