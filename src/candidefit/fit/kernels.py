@@ -344,13 +344,16 @@ def _normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, lam, e1, e2, tri, ptr, col
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _cholesky_solve(A, b, x, L):  # pragma: no cover - compiled
-    """Solves ``A x = b`` for symmetric positive definite A (m, m) by Cholesky ``A = LLᵀ``;
+def _cholesky_solve(H, c, mu, floor, b, x, L):  # pragma: no cover - compiled
+    """Solves ``A x = b`` for the damped block ``A = H[c, c] + diag(μ·H_cc + ε)`` (read from H,
+    not copied), symmetric positive definite, by Cholesky ``A = LLᵀ``;
     returns False (x undefined) when A is not positive definite. ``L`` (at least (m, m)) is a
     work array: only its lower triangle is written and read."""
-    m = A.shape[0]
+    m = c.size
     for j in range(m):
-        s = A[j, j]
+        cj = c[j]
+        s = H[cj, cj]
+        s += mu * H[cj, cj] + floor
         for k in range(j):
             s -= L[j, k] * L[j, k]
         if not s > 0.0:
@@ -359,7 +362,7 @@ def _cholesky_solve(A, b, x, L):  # pragma: no cover - compiled
         L[j, j] = ljj
         i = j + 1
         while i + 3 < m:  # four rows at a time: four independent sums, each in its own order
-            s0, s1, s2, s3 = A[i, j], A[i + 1, j], A[i + 2, j], A[i + 3, j]
+            s0, s1, s2, s3 = H[c[i], cj], H[c[i + 1], cj], H[c[i + 2], cj], H[c[i + 3], cj]
             for k in range(j):
                 ljk = L[j, k]
                 s0 -= L[i, k] * ljk
@@ -369,7 +372,7 @@ def _cholesky_solve(A, b, x, L):  # pragma: no cover - compiled
             L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 / ljj, s1 / ljj, s2 / ljj, s3 / ljj
             i += 4
         for i in range(i, m):
-            s = A[i, j]
+            s = H[c[i], cj]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / ljj
@@ -435,14 +438,15 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
         for b in range(nb):
             c = cols[ptr[b]:ptr[b + 1]]
             m = c.size
-            A = Hb[:m, :m]
             for i in range(m):
                 rhs[i] = gc[c[i]]
-                for j in range(m):
-                    A[i, j] = H[c[i], c[j]]
-                A[i, i] += mu * H[c[i], c[i]] + floor
-            if not _cholesky_solve(A, rhs, db, Lt):
-                with objmode(sol="float64[:]"):  # not positive definite (rare): NumPy's least squares
+            if not _cholesky_solve(H, c, mu, floor, rhs, db, Lt):
+                A = Hb[:m, :m]  # not positive definite (rare): NumPy's least squares
+                for i in range(m):
+                    for j in range(m):
+                        A[i, j] = H[c[i], c[j]]
+                    A[i, i] += mu * H[c[i], c[i]] + floor
+                with objmode(sol="float64[:]"):
                     sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
                 db[:m] = sol
             n_upd = 0
