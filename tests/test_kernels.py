@@ -586,3 +586,158 @@ def test_shape_ridge_normal_equations_match_the_dense_reference_and_finite_diffe
     fd = np.array([(K.shape_ridge_value(pf + h * e, ridge, target) - K.shape_ridge_value(pf - h * e, ridge, target))
                    / (2 * h) for e in np.eye(free.size)])
     np.testing.assert_allclose(fd, 2.0 * (g[nc:] - g0[nc:]), rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------
+# The digits: the compiled loops' summation orders are those of the plain entry-by-entry formulas
+# (a fit without the prior is ill-conditioned enough that a last-bit change in H moved its
+# parameters by 1e-6 relative; the kernels' restructurings keep every sum's order instead)
+# ------------------------------------------------------------------------------------------
+
+def _plain_damped_cholesky_solve(A, b):
+    """Cholesky ``A = LLᵀ`` and the two triangular solves, one entry at a time, each sum over
+    increasing ``k`` (Python floats: IEEE double, as the compiled code without fast-math)."""
+    m = len(b)
+    L = [[0.0] * m for _ in range(m)]
+    for j in range(m):
+        s = A[j][j]
+        for k in range(j):
+            s -= L[j][k] * L[j][k]
+        if not s > 0.0:
+            return None
+        L[j][j] = float(np.sqrt(s))
+        for i in range(j + 1, m):
+            s = A[i][j]
+            for k in range(j):
+                s -= L[i][k] * L[j][k]
+            L[i][j] = s / L[j][j]
+    x = [0.0] * m
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= L[i][k] * x[k]
+        x[i] = s / L[i][i]
+    for i in range(m - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k][i] * x[k]
+        x[i] = s / L[i][i]
+    return x
+
+
+def _plain_block_gauss_seidel(H, g, blocks, mu, sweeps):
+    """block_gauss_seidel entry by entry: every block's damped system by the plain Cholesky, then
+    all of g updated column by column."""
+    N = H.shape[0]
+    floor = 1e-10 * max(float(np.max(np.diag(H))), 1e-12)
+    delta, gc = [0.0] * N, [float(v) for v in g]
+    Hl = H.tolist()
+    for _ in range(sweeps):
+        for c in blocks:
+            A = [[Hl[i][j] for j in c] for i in c]
+            for t, i in enumerate(c):
+                A[t][t] += mu * Hl[i][i] + floor
+            db = _plain_damped_cholesky_solve(A, [gc[i] for i in c])
+            for t, j in enumerate(c):
+                d = -db[t]
+                delta[j] += d
+                for i in range(N):
+                    gc[i] += Hl[j][i] * d
+    return np.array(delta)
+
+
+@pytest.mark.parametrize("sweeps", [1, 2])
+def test_block_gauss_seidel_has_the_digits_of_the_plain_loop(sweeps):
+    """The compiled block Gauss–Seidel (its Cholesky four rows at a time, the damped block read
+    from H, g updated in the last sweep only where a later block reads it) equals the plain
+    entry-by-entry loop to the last bit: blocks of 1–23 columns (every remainder of four) that
+    share their first three (camera) columns, and a column in no block."""
+    rng = np.random.default_rng(12)
+    N = 40
+    J = rng.normal(size=(90, N))
+    H, g = J.T @ J, J.T @ rng.normal(size=90)
+    H = np.triu(H) + np.triu(H, 1).T  # exactly symmetric
+    local = [np.arange(0, 20), np.arange(20, 21), np.arange(21, 26), np.arange(26, 33), np.arange(33, 36)]
+    cols, ptr = block_columns(local, 3)
+    blocks = [cols[ptr[k]:ptr[k + 1]].tolist() for k in range(len(local))]
+    for mu in (1e-2, 0.0):
+        got = K.block_gauss_seidel(H, g, cols, ptr, mu, sweeps)
+        assert np.array_equal(got, _plain_block_gauss_seidel(H, g, blocks, mu, sweeps))
+        assert got[39] == 0.0 and np.all(got[:39] != 0.0)
+
+
+def test_landmark_normal_equations_have_the_digits_of_the_row_by_row_sum(fitter):
+    """H and g of the landmarks (each point's x and y rows taken together) equal the plain sum of
+    one residual row after another, entry by entry, to the last bit."""
+    solver = _solver_at(fitter, 3)
+    x, Jx, Jc = solver.camera.linearize(solver.X)
+    B, rcols, rn, f = solver.B_free, solver.rcols, solver.rn, solver.f
+    pc, term = solver.setup.prior_columns, fitter.term
+    for nc in (12, 0):
+        H, g, cost = K.normal_equations(x, Jx, Jc, B, rcols, rn, f, nc, 0.0, solver.e1, solver.e2, pc.tri, pc.ptr,
+                                        pc.cols, pc.de, term.n_bar, *term.weights)
+        N = nc + B.shape[2]
+        Hr, gr, cr = [[0.0] * N for _ in range(N)], [0.0] * N, 0.0
+        for i in range(x.shape[0]):
+            cs = list(range(nc)) + [nc + int(j) for j in rcols[i, :rn[i]]]
+            for a in range(2):
+                r = float(x[i, a] - f[i, a])
+                cr += r * r
+                row = [float(Jc[i, a, k]) for k in range(nc)]
+                row += [float(Jx[i, a, 0] * B[i, 0, j] + Jx[i, a, 1] * B[i, 1, j] + Jx[i, a, 2] * B[i, 2, j])
+                        for j in rcols[i, :rn[i]]]
+                for t1, c1 in enumerate(cs):
+                    gr[c1] += row[t1] * r
+                    for t2 in range(t1, len(cs)):
+                        Hr[c1][cs[t2]] += row[t1] * row[t2]
+        Hr = np.triu(np.array(Hr))
+        assert cost == cr and np.array_equal(g, np.array(gr))
+        assert np.array_equal(H, Hr + np.triu(Hr, 1).T)
+
+
+@pytest.mark.parametrize("name", sorted(PRIORS))
+def test_prior_normal_equations_have_the_digits_of_the_plain_formula(model, name):
+    """The prior's H and g (the hinge's products skipped where its residual is inactive) equal the
+    plain per-triangle formula with every product added, to the last bit."""
+    fitter = Fitter(model, "ibug68", prior=name, prior_angle=30.0)
+    term = fitter.term
+    setup, p = _state(fitter, 4)
+    e1, e2 = setup.prior.edges(p)
+    pc = setup.prior_columns
+    w, w_h, cos0 = term.weights
+    nc, lam, F = 12, 7.0, setup.free.size
+    empty = np.zeros((0, 2)), np.zeros((0, 2, 3)), np.zeros((0, 2, 12)), np.zeros((0, 3, F))
+    H, g, _ = K.normal_equations(*empty, np.zeros((0, F), dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                 np.zeros((0, 2)), nc, lam, e1, e2, pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, w, w_h,
+                                 cos0)
+    N = nc + F
+    Hr, gr = [[0.0] * N for _ in range(N)], [0.0] * N
+    n_active = 0
+    for q, k in enumerate(pc.tri):
+        a1, a2, nb = e1[k].tolist(), e2[k].tolist(), term.n_bar[k].tolist()
+        c = [a1[1] * a2[2] - a1[2] * a2[1], a1[2] * a2[0] - a1[0] * a2[2], a1[0] * a2[1] - a1[1] * a2[0]]
+        nrm = max(float(np.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])), 1e-300)
+        n = [c[0] / nrm, c[1] / nrm, c[2] / nrm]
+        d = [w[k] * (n[0] - nb[0]), w[k] * (n[1] - nb[1]), w[k] * (n[2] - nb[2])]
+        h = cos0 - (n[0] * nb[0] + n[1] * nb[1] + n[2] * nb[2])
+        active = w_h != 0.0 and h > 0.0
+        n_active += active
+        Jn, Jh, cs = [], [], []
+        for t in range(pc.ptr[q], pc.ptr[q + 1]):
+            b1, b2 = pc.de[t, :3].tolist(), pc.de[t, 3:].tolist()
+            dc = [(b1[1] * a2[2] - b1[2] * a2[1]) + (a1[1] * b2[2] - a1[2] * b2[1]),
+                  (b1[2] * a2[0] - b1[0] * a2[2]) + (a1[2] * b2[0] - a1[0] * b2[2]),
+                  (b1[0] * a2[1] - b1[1] * a2[0]) + (a1[0] * b2[1] - a1[1] * b2[0])]
+            ndc = n[0] * dc[0] + n[1] * dc[1] + n[2] * dc[2]
+            dn = [(dc[0] - n[0] * ndc) / nrm, (dc[1] - n[1] * ndc) / nrm, (dc[2] - n[2] * ndc) / nrm]
+            Jn.append([w[k] * dn[0], w[k] * dn[1], w[k] * dn[2]])
+            Jh.append(-w_h * (nb[0] * dn[0] + nb[1] * dn[1] + nb[2] * dn[2]) if active else 0.0)
+            cs.append(nc + int(pc.cols[t]))
+        rh = w_h * h if active else 0.0
+        for a, ca in enumerate(cs):
+            gr[ca] += lam * (Jn[a][0] * d[0] + Jn[a][1] * d[1] + Jn[a][2] * d[2] + Jh[a] * rh)
+            for b in range(a, len(cs)):
+                Hr[ca][cs[b]] += lam * (Jn[a][0] * Jn[b][0] + Jn[a][1] * Jn[b][1] + Jn[a][2] * Jn[b][2] + Jh[a] * Jh[b])
+    Hr = np.triu(np.array(Hr))
+    assert np.array_equal(g, np.array(gr)) and np.array_equal(H, Hr + np.triu(Hr, 1).T)
+    assert n_active > 0 or w_h == 0.0
