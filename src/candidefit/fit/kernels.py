@@ -371,11 +371,11 @@ def _cholesky_solve(H, c, mu, floor, b, x, L):  # pragma: no cover - compiled
                 s3 -= L[i + 3, k] * ljk
             L[i, j], L[i + 1, j], L[i + 2, j], L[i + 3, j] = s0 / ljj, s1 / ljj, s2 / ljj, s3 / ljj
             i += 4
-        for i in range(i, m):
-            s = H[c[i], cj]
+        for r in range(i, m):
+            s = H[c[r], cj]
             for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / ljj
+                s -= L[r, k] * L[j, k]
+            L[r, j] = s / ljj
     for i in range(m):  # L y = b
         s = b[i]
         for k in range(i):
