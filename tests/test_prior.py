@@ -189,8 +189,44 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
         assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
 
 
+def test_lambda_relax_sets_the_continuation_steps(model, noisy_faces):
+    """FitOptions.lambda_relax: the default is the factor 3 (the same fit, bit for bit); every
+    weight a continuation ends at is the start weight divided by a power of the factor, or the
+    floor; a factor beyond start/floor goes from the start straight to the floor; without
+    lambda_floor the factor changes nothing."""
+    from candidefit.fit.fitting import LAMBDA_RELAX_FACTOR, effective_lambda, fit_landmarks
+
+    assert LAMBDA_RELAX_FACTOR == 3.0
+    scheme, faces = noisy_faces
+    steps = set()
+    for f in faces[:3]:
+        # a floor this low is not reached: the continuation stops at its last fold-free weight
+        kw = dict(image_size=f.image_size, contour="fixed", lambda_t=30.0, lambda_floor=0.01)
+        start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
+        floor = start * 0.01 / 30.0
+        default = fit_landmarks(f.landmarks, scheme, model, **kw)
+        three = fit_landmarks(f.landmarks, scheme, model, lambda_relax=3.0, **kw)
+        assert three.mse_px2 == default.mse_px2 and np.array_equal(three.shape, default.shape)
+        for relax in (1.5, 2.0, 3.0):
+            r = fit_landmarks(f.landmarks, scheme, model, lambda_relax=relax, **kw)
+            lam = r.diagnostics.lambda_t_effective
+            k = np.log(start / lam) / np.log(relax)
+            assert r.e_flip == 0 and abs(k - round(k)) < 1e-6 and floor < lam <= start * (1 + 1e-12), (relax, k)
+            steps.add(round(k))
+        jump = fit_landmarks(f.landmarks, scheme, model, lambda_relax=1e4, **kw)  # 1e4 > start / floor
+        assert jump.e_flip == 0
+        lam = jump.diagnostics.lambda_t_effective
+        assert min(abs(lam - start) / start, abs(lam - floor) / floor) <= 1e-9, (start, lam)
+        fixed = dict(kw, lambda_floor=None)
+        assert (fit_landmarks(f.landmarks, scheme, model, lambda_relax=1.5, **fixed).mse_px2
+                == fit_landmarks(f.landmarks, scheme, model, **fixed).mse_px2)
+    assert len(steps) >= 3  # the continuations stopped after different numbers of steps
+
+
 @pytest.mark.parametrize("field, value", [("prior", "smooth"), ("prior_angle", 0.0), ("prior_angle", 120.0),
-                                          ("prior_hinge_weight", -1.0), ("lambda_floor", float("nan"))])
+                                          ("prior_hinge_weight", -1.0), ("lambda_floor", float("nan")),
+                                          ("lambda_relax", 1.0), ("lambda_relax", 0.5), ("lambda_relax", float("inf")),
+                                          ("lambda_relax", "3")])
 def test_bad_prior_options_refused(model, noisy_faces, field, value):
     from candidefit.errors import InputError
     from candidefit.fit.fitting import fit_landmarks

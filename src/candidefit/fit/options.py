@@ -50,6 +50,9 @@ CAMERA_KINDS: tuple[str, ...] = get_args(CameraKind)
 CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
 CORRELATIONS: tuple[str, ...] = get_args(Correlation)
 LAMBDA_T_DEFAULT = 10.0
+#: λ_t continuation: the default factor the prior weight is divided by after each fold-free
+#: convergence (``FitOptions.lambda_relax``).
+LAMBDA_RELAX_DEFAULT = 3.0
 #: A shape-ridge setting for a closer 2D fit with the shape held steadier (normals-hinge at a lower
 #: λ_t plus the ridge λ_s on the shape). Tuned on the earlier muct68 table, where it met issue 9's
 #: MUCT targets; on the current table (pairs between two vertices) it misses the 2× MSE and frontal
@@ -182,10 +185,15 @@ class FitOptions:
         setting measured for it (docs/estimator.md, "Which prior").
     lambda_floor : float, optional
         λ_t continuation: once the fit has converged with no folded triangle, divide the prior
-        weight by ``LAMBDA_RELAX_FACTOR`` and go on, down to ``lambda_floor`` (same units as
+        weight by ``lambda_relax`` and go on, down to ``lambda_floor`` (same units as
         ``lambda_t``); the last converged fold-free state is returned, and
         ``FitResult.lambda_t_effective`` is the weight it was fitted with. None: the fixed
         weight ``lambda_t`` (the paper).
+    lambda_relax : float
+        The continuation's relaxation factor, in (1, 1e6] (default 3): the smaller, the more
+        (and shorter) steps down to ``lambda_floor``, each a chance to stop at the last
+        fold-free weight before a fold (docs/estimator.md, "Which prior"). Only used with
+        ``lambda_floor``.
     scale_invariant : bool
         Make the fit independent of the image resolution: ``λ_t`` is the weight for a face
         whose feature points have an RMS radius of ``REFERENCE_RADIUS_PX`` (50 px, about the
@@ -215,6 +223,7 @@ class FitOptions:
     prior_hinge_weight: float | None = None
     lambda_floor: float | None = None
     lambda_s: float = 0.0
+    lambda_relax: float = LAMBDA_RELAX_DEFAULT
 
     @property
     def camera_kind(self) -> CameraKind:
@@ -280,13 +289,18 @@ class FitOptions:
         if not (0.0 <= lam_s <= LAMBDA_T_MAX):
             raise InputError(f"lambda_s must be a number in [0, {LAMBDA_T_MAX:g}], got {self.lambda_s!r}",
                              param="lambda_s")
+        relax = _real_option(self.lambda_relax, "lambda_relax")
+        if not (1.0 < relax <= LAMBDA_T_MAX):
+            raise InputError(f"lambda_relax must be a number in (1, {LAMBDA_T_MAX:g}], got {self.lambda_relax!r}",
+                             param="lambda_relax")
         for name in ("camera_in_blocks", "scale_invariant"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}", param=name)
         return replace(self, method=m.name, lambda_t=lam, lambda_c=lc, focal_length=focal, principal_point=pp,
                        max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
                        camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
-                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor, lambda_s=lam_s)
+                       prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor, lambda_s=lam_s,
+                       lambda_relax=relax)
 
 
 def _point_option(value, name: str) -> tuple[float, float]:

@@ -26,7 +26,7 @@ from candidefit import geometry as cams
 from candidefit.fit import checks
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
-from candidefit.fit.options import CameraKind, FitOptions, Procedure
+from candidefit.fit.options import LAMBDA_RELAX_DEFAULT, CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver
@@ -44,9 +44,9 @@ __all__ = [
 #: Outer iterations a fit with the prior may go on past the tolerance while triangles are
 #: folded (and the cost still falls); measured: 10-24 iterations unfold the last folds.
 UNFOLD_PATIENCE = 20
-#: λ_t continuation: the factor the prior weight is divided by each time a fit has converged
-#: fold-free (until FitOptions.lambda_floor).
-LAMBDA_RELAX_FACTOR = 3.0
+#: λ_t continuation: the default factor the prior weight is divided by each time a fit has
+#: converged fold-free (until FitOptions.lambda_floor); a fit uses FitOptions.lambda_relax.
+LAMBDA_RELAX_FACTOR = LAMBDA_RELAX_DEFAULT
 #: Relative tolerance of the joint procedure's stages (at most ``FitOptions.tol``).
 JOINT_TOL = 1e-6
 
@@ -183,8 +183,8 @@ def alternating(pb: Problem) -> FitState:
     alternation). Converged when the cost decreases by less than ``tol`` (relative) -- unless,
     with the prior on, triangles are still folded: then up to :data:`UNFOLD_PATIENCE` more
     iterations while the cost still falls and the folds do not grow. With ``lambda_floor`` the
-    prior weight is divided by :data:`LAMBDA_RELAX_FACTOR` after every fold-free convergence
-    (the last fold-free state is returned)."""
+    prior weight is divided by ``lambda_relax`` (default :data:`LAMBDA_RELAX_FACTOR`) after
+    every fold-free convergence (the last fold-free state is returned)."""
     setup, options = pb.setup, pb.options
     solver, corr, dynamic = _start(pb, rematch=True)
     history = [solver.cost()]
@@ -238,7 +238,7 @@ def alternating(pb: Problem) -> FitState:
         fold_free = (best, solver.lam)
         _, camera, p, saved = best
         solver.restore(camera, p, saved)
-        solver.relax_prior(max(solver.lam / LAMBDA_RELAX_FACTOR, floor))
+        solver.relax_prior(max(solver.lam / options.lambda_relax, floor))
         lam_used = solver.lam
         history.append(solver.cost())
         best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
