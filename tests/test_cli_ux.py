@@ -274,3 +274,52 @@ def test_fit_takes_the_shape_ridge_and_hinge_weight(shared_dir, tmp_path, capsys
         code, _, err = _run(capsys, [*base, flag, value])
         assert code == 2
         assert _errors(err) and _errors(err)[0].startswith(f"candidefit: error: {flag} must be")
+
+
+# --- a fresh clone, second round: demo's table and errors, output folders ---------------------
+
+def test_demo_table_shows_the_faces_fitted_of_those_found(small_photo, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "200")
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "obama.jpg").symlink_to(small_photo)
+    code, out, err = _run(capsys, ["demo", "-o", tmp_path / "dm", "--images", folder, "--method", "A6-WP"])
+    assert code == 0, err
+    n = json.loads((tmp_path / "dm" / "obama.json").read_text())["n_detected"]
+    row = next(ln for ln in out.splitlines() if "obama.jpg" in ln)
+    assert f" 1 of {n} " in row
+
+
+def test_demo_errors_say_what_is_wrong(small_photo, tmp_path, capsys):
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "obama.jpg").symlink_to(small_photo)
+    code, out, err = _run(capsys, ["demo", "-o", tmp_path / "d9", "--images", folder, "--min-score", 5])
+    assert code == 2 and out == "" and not (tmp_path / "d9").exists()
+    assert _errors(err) == [f"candidefit: error: {folder / 'obama.jpg'}: no face found scoring at least "
+                            "--min-score (1 below it) (try --upsample 2 or --cnn)"]
+    for images, what in ((tmp_path / "nosuch", "no such folder"), (small_photo, "not a folder"),
+                         (tmp_path, "none of the demo photos einstein.jpg, image_0010.png, obama.jpg, biden.jpg "
+                                    "is in the folder")):
+        code, out, err = _run(capsys, ["demo", "-o", tmp_path / "d9", "--images", images])
+        assert code == 2 and err == f"candidefit: error: {images}: --images: {what}\n"
+        assert not (tmp_path / "d9").exists()
+
+
+def test_a_failed_command_leaves_no_output_folder(small_photo, tmp_path, capsys):
+    pytest.importorskip("cv2")
+    (tmp_path / "notvideo.mp4").write_text("not a video")
+    out = tmp_path / "new" / "out"
+    for args in (["fit", tmp_path / "missing.jpg"], ["fit", small_photo, "--max-pixels", 1000],
+                 ["track", tmp_path / "missing.mp4", "--no-progress"],
+                 ["track", tmp_path / "notvideo.mp4", "--no-progress"]):
+        code, _, err = _run(capsys, [*args, "-o", out])
+        assert code == 2 and len(_errors(err)) == 1, err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["notvideo.mp4"], args
+    code, _, err = _run(capsys, ["view", tmp_path / "notvideo.mp4", "-o", out / "page.html"])
+    assert code == 2 and not (tmp_path / "new").exists()
+    code, _, err = _run(capsys, ["fit", small_photo, "-o", out, "--method", "A6-WP"])
+    assert code == 0 and (out / "face.json").is_file()  # created (parents too) once something is written
+    page = tmp_path / "new2" / "sub" / "page.html"  # view -o: the same rule for the page's folder
+    code, _, err = _run(capsys, ["view", out / "face.json", "-o", page])
+    assert code == 0 and page.is_file(), err

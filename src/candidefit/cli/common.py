@@ -7,12 +7,15 @@ from __future__ import annotations
 import json
 import re
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import typer
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
-           "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES"]
+           "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder"]
 
 #: Written in a help text, replaced by the landmark scheme names of the registry
 #: (:data:`candidefit.fit.schemes.SCHEME_NAMES`) when the help is shown (no NumPy import at start-up).
@@ -85,6 +88,34 @@ def error_line(message: str) -> None:
 def warning_line(message: str) -> None:
     """``candidefit: warning: MESSAGE`` as one line on stderr (:func:`stderr_line`)."""
     stderr_line(f"candidefit: warning: {message}")
+
+
+@contextmanager
+def output_folder(path: str | Path | None) -> Iterator[None]:
+    """Run the block, then remove the folders of ``path`` (the folder itself and the parents it
+    needed) that did not exist before and are still empty: a command that fails before it
+    writes anything leaves no empty output folder behind (the folders are created on the way,
+    by the check that they can be written into).
+
+    Parameters
+    ----------
+    path : str or Path or None
+        The output folder (None: nothing to do).
+    """
+    missing: list[Path] = []
+    if path is not None:
+        p = Path(path).absolute()
+        while not p.exists() and p != p.parent:
+            missing.append(p)
+            p = p.parent
+    try:
+        yield
+    finally:
+        for p in missing:  # innermost first; a folder holding anything stays (rmdir refuses it)
+            try:
+                p.rmdir()
+            except OSError:
+                break
 
 
 class ProgressBar:

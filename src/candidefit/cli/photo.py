@@ -38,6 +38,7 @@ from candidefit.cli.common import (
     ProgressBar,
     cli_message,
     error_line,
+    output_folder,
     stderr_line,
     warning_line,
 )
@@ -190,6 +191,20 @@ def _interruptible(tail: str = "the input in progress was not written"):
     return wrap
 
 
+def _output_kept_only_if_written(command):
+    """Decorator: a ``-o`` folder the command created stays only if something was written into it
+    (:func:`candidefit.cli.common.output_folder`; a run that fails writes nothing and leaves no
+    empty folder)."""
+    import functools
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        with output_folder(kwargs.get("output")):
+            return command(*args, **kwargs)
+
+    return run
+
+
 GltfOpt = typer.Option(
     False, "--gltf",
     help="Also write NAME_face{k}.morph.glb per face: the units as morph targets, the head pose as node transform.",
@@ -251,6 +266,13 @@ def _detection(detector_name: str, upsample: int | None, cnn: bool, min_score: f
     return make_detector(detector_name, tracking=tracking, upsample=upsample, cnn=cnn, detect_scale=detect_scale)
 
 
+def _no_face(res, detector_name: str, path) -> InputError:
+    """The error of a photo without a face to fit: how many faces scored below ``--min-score``
+    and what to try (:data:`_NO_FACE_HINTS`)."""
+    low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
+    return InputError(f"no face found{low}{_NO_FACE_HINTS.get(detector_name, '')}", path)
+
+
 def _exit_status(n_ok: int, n_failed: int) -> int:
     if n_failed == 0:
         return 0
@@ -278,6 +300,7 @@ def _face_line(k: int, face) -> str:
 
 
 @_interruptible()
+@_output_kept_only_if_written
 def fit(
     images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
     output: Path | None = typer.Option(
@@ -380,9 +403,7 @@ def fit(
                             model=m, options=options, image_size=image_size, min_score=min_score,
                             max_pixels=max_px)
             if not res.faces:
-                low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
-                hint = _NO_FACE_HINTS.get(detector_name, "")
-                raise InputError(f"no face found{low}{hint}", path)
+                raise _no_face(res, detector_name, path)
             _check_faces(source, res.faces)
             entry = (write_outputs(res, out_dir, name=name, model=m, gltf=gltf, extra={**used, **notes})
                      if out_dir is not None else {**res.to_dict(), **used})
@@ -417,6 +438,7 @@ def _frame_bar() -> ProgressBar:
 
 
 @_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
+@_output_kept_only_if_written
 def track(
     videos: list[Path] | None = typer.Argument(None, help="Video files (mp4, avi, mov, mkv...).",
                                                show_default=False),
@@ -604,11 +626,13 @@ def find_demo_images() -> Path:
 
 
 @_interruptible()
+@_output_kept_only_if_written
 def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
     images_dir: Path | None = typer.Option(
         None, "--images",
-        help="Folder of the demo photos (default ../shared/images).",
+        help="Folder holding the demo photos einstein.jpg, image_0010.png, obama.jpg and biden.jpg (those of "
+             "them present are fitted; default ../shared/images).",
     ),
     method: str = MethodOpt,
     lambda_t: float | None = LambdaOpt,
@@ -633,9 +657,13 @@ def demo(
     from candidefit.photo.pipeline import check_output_dir, detector_scheme, fit_image, write_outputs
 
     folder = images_dir if images_dir is not None else find_demo_images()
+    if not folder.exists():
+        raise InputError("--images: no such folder", folder)
+    if not folder.is_dir():
+        raise InputError("--images: not a folder", folder)
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
-        raise InputError(f"none of {', '.join(DEMO_IMAGES)} is in the folder", folder)
+        raise InputError(f"--images: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
                                        hinge_weight))
     max_px = _max_pixels(max_pixels)
@@ -651,11 +679,11 @@ def demo(
             res = fit_image(path, detector, model=m, options=options, max_pixels=max_px,  # the default pick
                             min_score=min_score)
             if not res.faces:
-                raise InputError("no face found", path)
+                raise _no_face(res, detector_name, path)
             _check_faces(path, res.faces)
             entry = write_outputs(res, output, model=m, extra=used)
             r = res.faces[0].result
-            rows.append((name, res.n_detected, pose_of(r), r.reprojection_rmse_px, r.e_flip,
+            rows.append((name, f"{len(res.faces)} of {res.n_detected}", pose_of(r), r.reprojection_rmse_px, r.e_flip,
                          time.perf_counter() - t))
             entries.append(entry)
             n_ok += 1
@@ -665,7 +693,7 @@ def demo(
             entries.append({"image": stored_path(path), "faces": [], **used, "error": str(exc)})
     if json_out:
         _print_json({"output": str(output), **used, "images": entries})
-    else:
+    elif rows:  # no table when no photo was fitted (each one's error line says why)
         from rich.console import Console
         from rich.table import Table
 
@@ -674,7 +702,7 @@ def demo(
             table.add_column(col, justify="left" if col == "image" else "right")
         for name, n, p, rmse, ef, dt in rows:
             ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
-            table.add_row(name, str(n), ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
+            table.add_row(name, n, ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
         Console().print(table)
         if n_ok:  # only when something was written
             _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import ModelOpt, stderr_line, warning_line
+from candidefit.cli.common import ModelOpt, output_folder, stderr_line, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["view"]
@@ -21,7 +21,8 @@ def view(
     source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o; or fit --json's output) or a "
                                   "NAME_track.csv (candidefit track; long or short column names)."),
     output: Path | None = typer.Option(None, "--output", "-o",
-                                       help="The HTML file to write (default: SOURCE with the suffix .html)."),
+                                       help="The HTML file to write (default: SOURCE with the suffix .html; "
+                                       "missing folders are created, as -o of fit and track)."),
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
                                "Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
@@ -48,7 +49,8 @@ def view(
     for note in scene.notes:
         warning_line(f"{source}: {note}")
     out = output if output is not None else source.with_suffix(".html")
-    write_page(scene, m, out)
+    with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
+        write_page(scene, m, out)
     stderr_line(f"wrote {out} ({len(scene.frames)} frame(s){', photo' if scene.background else ''})")
     if not serve:
         return
