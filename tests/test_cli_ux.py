@@ -323,3 +323,38 @@ def test_a_failed_command_leaves_no_output_folder(small_photo, tmp_path, capsys)
     page = tmp_path / "new2" / "sub" / "page.html"  # view -o: the same rule for the page's folder
     code, _, err = _run(capsys, ["view", out / "face.json", "-o", page])
     assert code == 0 and page.is_file(), err
+
+
+def test_progress_to_a_log_file_is_a_plain_line_each_tenth(capsys, monkeypatch):
+    from candidefit.cli.common import ProgressBar
+
+    with ProgressBar("evaluate real", eta=True) as bar:  # a quick run: no line at all
+        for k in range(21):
+            bar(k, 20)
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(ProgressBar, "PLAIN_MIN_S", 0.0)
+    with ProgressBar("tracking", "frames", decimals=2) as bar:
+        bar(0, None)
+        for k in range(41):
+            bar(k, 40)
+    lines = capsys.readouterr().err.splitlines()
+    assert [ln.split(",")[0] for ln in lines] == [f"tracking: {4 * k}/40 ({10 * k}%)" for k in range(1, 11)] \
+        + ["tracking: 40/40 (100%)"]
+    assert lines[-1].endswith(" elapsed (done)") and " frames/s" in lines[0]
+
+
+def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, tmp_path, capsys):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    (tmp_path / "numba").mkdir()
+    cold = subprocess.run([sys.executable, "-m", "candidefit", "fit", tmp_path / "missing.jpg", "-o", tmp_path],
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert cold.returncode == 2 and cold.stderr.splitlines()[0] == (
+        "candidefit: compiling the fitting kernels into numba's cache (once, ~10-30 s)...")
+    base = ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image-size", 817, 1024, "--json"]
+    _run(capsys, base)  # compiled (and cached) by now in this process's cache
+    code, _, err = _run(capsys, base)
+    assert code == 0 and "compiling" not in err

@@ -15,7 +15,8 @@ from typing import Any
 import typer
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
-           "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder"]
+           "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
+           "note_cold_kernels"]
 
 #: Written in a help text, replaced by the landmark scheme names of the registry
 #: (:data:`candidefit.fit.schemes.SCHEME_NAMES`) when the help is shown (no NumPy import at start-up).
@@ -90,6 +91,16 @@ def warning_line(message: str) -> None:
     stderr_line(f"candidefit: warning: {message}")
 
 
+def note_cold_kernels() -> None:
+    """Say on stderr, in one line, that the first fit will compile the fitting kernels, when
+    numba's on-disk cache lacks them (:func:`candidefit.fit.kernels.cache_is_cold`; nothing
+    when it holds them)."""
+    from candidefit.fit.kernels import cache_is_cold
+
+    if cache_is_cold():
+        stderr_line("candidefit: compiling the fitting kernels into numba's cache (once, ~10-30 s)...")
+
+
 @contextmanager
 def output_folder(path: str | Path | None) -> Iterator[None]:
     """Run the block, then remove the folders of ``path`` (the folder itself and the parents it
@@ -124,6 +135,11 @@ class ProgressBar:
     the time remaining; drawn from the first call until the ``with`` block ends (never drawn when
     nothing calls it, nor when ``enabled`` is false).
 
+    When stderr is not a terminal (redirected to a file), the bar is plain lines instead
+    (``LABEL: 40/200 (20%), 0:01:10 elapsed``): one at each further 10% or after
+    :attr:`PLAIN_EVERY_S` seconds, never sooner than :attr:`PLAIN_MIN_S` after the previous one
+    (a short run prints none), and a last one when the block ends if any was printed.
+
     Parameters
     ----------
     label : str
@@ -140,22 +156,61 @@ class ProgressBar:
         False: the callback does nothing.
     """
 
+    #: Plain lines (stderr not a terminal): at most this long between two (seconds).
+    PLAIN_EVERY_S = 30.0
+    #: Plain lines: at least this long between two, and before the first (seconds).
+    PLAIN_MIN_S = 10.0
+
     def __init__(self, label: str, unit: str | None = None, *, decimals: int = 1, eta: bool = False,
                  transient: bool = False, enabled: bool = True):
         self.label, self.unit, self.decimals = label, unit, decimals
         self.eta, self.transient, self.enabled = eta, transient, enabled
         self._p: Any = None
         self._task: Any = None
+        self._plain: dict | None = None  # the plain lines' state: start, last line's time and tenth
 
     def __call__(self, done: int, total: int | None) -> None:
         if not self.enabled:
             return
-        if self._p is None:
+        if self._p is None and self._plain is None:
             self._start(done, total)
-        self._p.update(self._task, completed=done, total=total)
+        if self._plain is not None:
+            self._plain_line(done, total)
+        else:
+            self._p.update(self._task, completed=done, total=total)
+
+    def _plain_line(self, done: int, total: int | None, last: bool = False) -> None:
+        """One plain progress line, when it is time for one (class docstring)."""
+        import time
+
+        st, now = self._plain, time.monotonic()
+        assert st is not None
+        st["done"], st["total"] = done, total
+        tenth = 10 * done // total if total else -1
+        since = now - st["last"]
+        due = since >= self.PLAIN_EVERY_S or (tenth > st["tenth"] and since >= self.PLAIN_MIN_S)
+        if (not st["lines"]) if last else not due:
+            return
+        elapsed = int(now - st["start"])
+        pct = f" ({100 * done // total}%)" if total else ""
+        count = f"{done}/{total}" if total else f"{done}"
+        rate = f", {done / (now - st['start']):.{self.decimals}f} {self.unit}/s" if self.unit and now > st["start"] \
+            else ""
+        stderr_line(f"{self.label}: {count}{pct}{rate}, {elapsed // 3600}:{elapsed // 60 % 60:02d}:"
+                    f"{elapsed % 60:02d} elapsed{' (done)' if last and total and done >= total else ''}")
+        st.update(last=now, tenth=max(tenth, st["tenth"]), lines=st["lines"] + 1)
 
     def _start(self, done: int, total: int | None) -> None:
         from rich.console import Console
+
+        console = Console(stderr=True)
+        if not console.is_terminal:  # a log file: plain lines now and then (class docstring)
+            import time
+
+            now = time.monotonic()
+            self._plain = {"start": now, "last": now, "tenth": 10 * done // total if total else 0, "lines": 0,
+                           "done": done, "total": total}
+            return
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -180,7 +235,7 @@ class ProgressBar:
         columns.append(TimeElapsedColumn())
         if self.eta:
             columns += [TextColumn("ETA"), TimeRemainingColumn()]
-        self._p = Progress(*columns, console=Console(stderr=True), transient=self.transient)
+        self._p = Progress(*columns, console=console, transient=self.transient)
         self._p.start()
         self._task = self._p.add_task(self.label, total=total, completed=done)
 
@@ -190,6 +245,8 @@ class ProgressBar:
     def __exit__(self, *exc) -> None:
         if self._p is not None:
             self._p.stop()
+        if self._plain is not None:
+            self._plain_line(self._plain["done"], self._plain["total"], last=True)
 
 
 def _plain_help(param, ctx) -> None:

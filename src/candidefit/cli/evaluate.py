@@ -23,7 +23,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import ProgressBar, warning_line
+from candidefit.cli.common import ProgressBar, note_cold_kernels, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
@@ -55,7 +55,10 @@ def _prior_study(model, output, json_out: bool, jobs: int, seed: int, err) -> No
         write_prior_study,
     )
 
-    study = run_prior_study(model, jobs=jobs, seed=seed)
+    note_cold_kernels()
+    with ProgressBar("prior study", eta=True, transient=True) as progress:  # a log file: plain lines
+        progress(0, None)  # drawn from the start of the run
+        study = run_prior_study(model, jobs=jobs, seed=seed, progress=progress)
     if output is not None:
         written = write_prior_study(study, output, _command_line())
         if not json_out:
@@ -162,8 +165,8 @@ def evaluate(
     if detector != "dlib":
         raise InputError(f"--detector {detector} needs --data real")
     config = replace(config, jobs=_capped_jobs(config.jobs))  # warns only once the run starts
-    with ProgressBar(f"evaluate {config.data}", eta=True, transient=True,
-                     enabled=err.is_terminal) as progress:  # no bar in a log file
+    note_cold_kernels()
+    with ProgressBar(f"evaluate {config.data}", eta=True, transient=True) as progress:  # a log file: plain lines
         progress(0, None)  # drawn from the start of the run
         result = run_evaluation(config, m, progress,
                                 warn=warning_line)

@@ -38,6 +38,7 @@ from candidefit.cli.common import (
     ProgressBar,
     cli_message,
     error_line,
+    note_cold_kernels,
     output_folder,
     stderr_line,
     warning_line,
@@ -388,6 +389,7 @@ def fit(
     detector = _detection(detector_name, upsample, cnn, min_score, detect_scale) if landmarks is None else None
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)} if landmarks is None else {}
     inputs: list = images if images else [None]
+    note_cold_kernels()
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     names = output_names([Path(p if p is not None else landmarks or "landmarks").stem for p in inputs])
     results: list[dict] = []
@@ -529,6 +531,7 @@ def track(
     detector = _detection(detector_name, upsample, cnn, min_score, detect_scale, tracking=True)  # bad settings: exit 2
     summaries, n_ok, n_failed = [], 0, 0
     names = output_names([Path(v).stem for v in videos])
+    note_cold_kernels()
     for k, (video, (name, note)) in enumerate(zip(videos, names, strict=True)):  # one iteration per video
         entry: dict = {"video": stored_path(video), **used}
         try:
@@ -671,6 +674,7 @@ def demo(
     check_output_dir(output)
     detector = _detection(detector_name, upsample, cnn, min_score, detect_scale)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
+    note_cold_kernels()
     rows, entries, n_ok, n_failed = [], [], 0, 0
     for name in names:  # four photos
         path = folder / name

@@ -46,6 +46,7 @@ __all__ = [
     "trial_step",
     "linearized_step",
     "rematch_contour",
+    "cache_is_cold",
 ]
 
 
@@ -879,3 +880,24 @@ shape_ridge_normal_equations = interruptible(_shape_ridge_normal_equations)
 trial_step = interruptible(_trial_step)
 linearized_step = interruptible(_linearized_step)
 rematch_contour = interruptible(_rematch_contour)
+
+
+def cache_is_cold() -> bool:
+    """Whether numba's on-disk cache lacks most of these kernels (a first run, or a new numba or
+    kernel source: compiling them takes ~10 s before the first fit), read from the cache's index
+    files beside the compiled code (no compilation; an index of another source is not counted).
+
+    Returns
+    -------
+    bool
+        True when this process has none of the kernels yet and at most half of them have a
+        usable cache index.
+    """
+    kernels = [f for f in globals().values() if hasattr(f, "_cache") and hasattr(f, "py_func")]
+    if any(f.overloads for f in kernels):  # this process compiled or loaded them already
+        return False
+    try:
+        cached = sum(bool(f._cache._cache_file._load_index()) for f in kernels)
+    except (AttributeError, OSError):  # another numba's cache layout: say nothing
+        return False
+    return 2 * cached <= len(kernels)
