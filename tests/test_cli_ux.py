@@ -358,3 +358,19 @@ def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, 
     _run(capsys, base)  # compiled (and cached) by now in this process's cache
     code, _, err = _run(capsys, base)
     assert code == 0 and "compiling" not in err
+
+
+def test_help_is_readable_at_80_columns(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")
+    monkeypatch.setenv("TERM", "dumb")
+    for cmd in ("fit", "track", "batch", "demo", "bench", "evaluate", "view"):
+        _, text, _ = _run(capsys, [cmd, "--help"])
+        assert "…" not in text and max(map(len, text.splitlines())) <= 80, cmd
+        if cmd not in ("bench", "evaluate", "view"):
+            lines = [ln.strip("│ ") for ln in text.splitlines()]
+            k = next(i for i, ln in enumerate(lines) if ln.endswith("'candidefit[mediapipe]'"))
+            assert "pip install 'candidefit[mediapipe]'" in " ".join(lines[k - 2:k + 1]), cmd
+    _, text, _ = _run(capsys, ["bench", "--help"])
+    about = text.split("╭")[0].splitlines()[4:]  # the description below the usage line and the summary
+    for line, after in zip(about[:-1], about[1:], strict=True):  # a line followed by more of its paragraph is filled
+        assert not (line.strip() and after.strip()) or len(line.rstrip()) > 60, line

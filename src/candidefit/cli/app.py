@@ -162,12 +162,16 @@ def bench(
 ):
     """Time every fitting method: CPU and wall time per fit on seeded synthetic faces.
 
-    The median and p90 of every method on a fixed, seeded set of synthetic faces
-    (one thread; DLT-S-lambda also with the contour fixed); fit_many's steady-state faces/s with 1 and
-    2 workers held by the Fitter (started and warmed up before the timed call, which fits the faces
-    repeated to at least 1,000; the start-up is reported on its own, with the CPU time per face of the
-    workers and this process); eos fit_shape_and_pose on the same faces, with and without its contour,
-    when eos-py is installed, and the ratios to candidefit."""
+    Every method: median and p90 on the fixed, seeded faces (one thread; DLT-S-lambda also with a fixed contour).
+
+    fit_many: steady-state faces/s with 1 and 2 workers held by the Fitter, started and warmed up first.
+
+    Its timed call fits the faces repeated to at least 1,000; the start-up is reported on its own.
+
+    The CPU time per face of the workers and of this process.
+
+    eos fit_shape_and_pose on the same faces, with and without its contour (with eos-py): the ratios to candidefit.
+    """
     if video is not None:  # the video benchmark (cli/photo.py)
         from candidefit.cli.photo import bench_video
 

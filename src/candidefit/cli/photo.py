@@ -81,7 +81,7 @@ CnnOpt = typer.Option(False, "--cnn", help="dlib's CNN face detector (finds more
 DetectorOpt = typer.Option(
     "dlib", "--detector",
     help="Face and landmark detector: dlib (68 iBUG points) or mediapipe (478 Face Mesh points, all 65 action "
-         "units; pip install 'candidefit\\[mediapipe]').",
+         "units), which needs: pip install 'candidefit\\[mediapipe]'",
 )
 MinScoreOpt = typer.Option(
     None, "--min-score",
