@@ -315,15 +315,17 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
               tmp_path / "notes.txt", muct_slice]
     units = plan_units(inputs, BatchConfig(chunk_size=25), warned.append)
     kinds = [type(u) for u in units]
-    assert kinds == [MuctChunk] * 4 + [SkippedRows, PhotoChunk, LandmarkFile, FailedInput, FailedInput]
+    assert kinds == [MuctChunk] * 4 + [SkippedRows] + [PhotoChunk] * 4 + [LandmarkFile, FailedInput, FailedInput]
     assert [u.n_items for u in units[:5]] == [25, 25, 25, 15, 2]
     assert [u.chunk for u in units[:5]] == [0, 1, 2, 3, 4]
     assert units[4].skipped[0][:2] == (47, "i999qa-fn")
-    assert [Path(f).name for f in units[5].files] == ["biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"]
-    assert units[6].image == str(shared_dir / "images" / "einstein.jpg")
-    assert units[7].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
-    assert "not a photo, video, landmark file" in units[8].message
-    assert len(warned) == 4 and warned[2:] == [units[7].message, units[8].message]
+    # a folder of 4 photos: one a unit (spread over the workers)
+    assert [[Path(f).name for f in u.files] for u in units[5:9]] == [["biden.jpg"], ["einstein.jpg"],
+                                                                     ["image_0010.png"], ["obama.jpg"]]
+    assert units[9].image == str(shared_dir / "images" / "einstein.jpg")
+    assert units[10].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
+    assert "not a photo, video, landmark file" in units[11].message
+    assert len(warned) == 4 and warned[2:] == [units[10].message, units[11].message]
     assert len({u.key for u in units}) == len(units)
     assert units[0].key == f"input={input_slug(str(muct_slice))}/part-00000.parquet"
     slug = input_slug(str(muct_slice))

@@ -374,3 +374,22 @@ def test_help_is_readable_at_80_columns(capsys, monkeypatch):
     about = text.split("╭")[0].splitlines()[4:]  # the description below the usage line and the summary
     for line, after in zip(about[:-1], about[1:], strict=True):  # a line followed by more of its paragraph is filled
         assert not (line.strip() and after.strip()) or len(line.rstrip()) > 60, line
+
+
+@pytest.mark.parametrize("n, sizes", [(4, [1, 1, 1, 1]), (40, [2] * 20), (130, [8] * 16 + [2])])
+def test_batch_spreads_a_small_folder_over_the_workers(tmp_path, n, sizes):
+    pytest.importorskip("pyarrow")
+    from candidefit.batch.plan import plan_units
+    from candidefit.batch.work import BatchConfig
+
+    for k in range(n):
+        (tmp_path / f"p{k:03d}.jpg").write_bytes(b"")  # planned by extension, not read
+    units = plan_units([tmp_path], BatchConfig(), lambda line: None)
+    assert [len(u.files) for u in units] == sizes
+    assert [f for u in units for f in u.files] == sorted(str(p) for p in tmp_path.iterdir())
+
+
+def test_batch_rate_is_never_rounded_to_zero():
+    from candidefit.cli.batch import _rate
+
+    assert _rate(4 / 87.6) == "21.9 s/face" and _rate(1303.4) == "1303.4 faces/s" and _rate(0.0) == "0.0 faces/s"

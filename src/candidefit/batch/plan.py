@@ -8,7 +8,8 @@
   (:class:`~candidefit.batch.units.VideoRange`; every ``every``-th frame; the last unit runs to
   the end whatever the container declares);
 - a photo (:data:`IMAGE_SUFFIXES`) is one unit; a folder is searched recursively for photos and
-  videos (by extension, in sorted order), its photos cut into chunks.
+  videos (by extension, in sorted order), its photos cut into chunks (of one photo in a folder
+  of up to 31, of :data:`PHOTOS_PER_CHUNK` from 128 photos on).
 
 An input that cannot be planned (missing, a table that cannot be read) is a
 :class:`~candidefit.batch.units.FailedInput` unit: one error row, the run goes on.
@@ -43,7 +44,8 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
-#: the Dask overhead per task, a few ms, negligible).
+#: the Dask overhead per task, a few ms, negligible); fewer in a folder of under 128 photos, so that
+#: its photos are spread over the workers (a folder of 4 photos is 4 units).
 PHOTOS_PER_CHUNK = 8
 
 
@@ -141,7 +143,7 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
         photos, videos = _folder_files(path)
         if not photos and not videos:
             raise InputError("no photo or video in the folder (or below it)", source)
-        n = PHOTOS_PER_CHUNK
+        n = min(PHOTOS_PER_CHUNK, max(1, len(photos) // 16))  # a small folder: a photo per unit, spread
         units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]))
                                  for c, k in enumerate(range(0, len(photos), n))]
         for v in videos:

@@ -62,6 +62,14 @@ def _flags() -> Iterator[None]:
         raise (exc.with_param_name(flag) if flag else InputError(cli_message(exc), None, None, exc.param)) from None
 
 
+def _rate(faces_per_s: float) -> str:
+    """The fitting rate as the summary line says it: ``12.3 faces/s``, or ``21.9 s/face`` below one
+    face a second (where faces/s would round to 0.0)."""
+    if 0 < faces_per_s < 1:
+        return f"{1 / faces_per_s:.1f} s/face"
+    return f"{faces_per_s:.1f} faces/s"
+
+
 def _items_bar(enabled: bool) -> ProgressBar:
     """The progress bar of ``batch`` on stderr: items done of the total, items/s, the ETA."""
     return ProgressBar("batch", "items", eta=True, enabled=enabled)
@@ -135,6 +143,6 @@ def batch(
     else:
         typer.echo(_printable(
             f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units, {s.units_run} run now); "
-            f"{s.faces_run} faces in {s.seconds:.1f} s = {s.faces_per_s:.1f} faces/s on {s.workers} worker(s)"))
+            f"{s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on {s.workers} worker(s)"))
     if s.failures:
         raise typer.Exit(1 if s.faces else 2)
