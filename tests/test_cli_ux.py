@@ -393,3 +393,30 @@ def test_batch_rate_is_never_rounded_to_zero():
     from candidefit.cli.batch import _rate
 
     assert _rate(4 / 87.6) == "21.9 s/face" and _rate(1303.4) == "1303.4 faces/s" and _rate(0.0) == "0.0 faces/s"
+
+
+def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
+    """The first fit of a worker (loading or compiling the kernels) is not averaged into ms/fit."""
+    import time
+
+    from candidefit.evaluation.protocol import EvaluationConfig, RealFace, _EvaluationWorker, _run_task, fit_configs
+    from candidefit.fit.schemes import get_scheme
+    from candidefit.io.landmarks import read_landmarks
+
+    worker = _EvaluationWorker(model)
+    real_fit, calls = worker.fitters.fit_landmarks, []
+
+    def slow_first(*args, **kw):
+        if not calls:
+            time.sleep(0.5)  # as a cold kernel cache would
+        calls.append(1)
+        return real_fit(*args, **kw)
+
+    worker.fitters.fit_landmarks = slow_first
+    scheme = get_scheme("ibug68", model)
+    face = RealFace("einstein.jpg", read_landmarks(shared_dir / "images" / "einstein.pts"), (817, 1024),
+                    "annotated", "einstein.pts")
+    configs = fit_configs(EvaluationConfig(data="real", sweeps=False, variants=("A6", "DLT-S-lambda")))
+    _, records = _run_task(worker, ("real", 0, face, scheme, None, configs))
+    assert [r.variant for r in records] == ["A6", "DLT-S-lambda"] and all(r.ok for r in records)
+    assert max(r.time_ms for r in records) < 400 and len(calls) == 4

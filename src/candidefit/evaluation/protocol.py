@@ -521,12 +521,14 @@ class _EvaluationWorker:
     :func:`candidefit.util.workers.map_in_workers`): the model, its Fitters (one precomputed setup
     per scheme and configuration) and the synthetic face generators (one per scheme and
     synthetic configuration, made at their first face, so the fold-free limits are computed once
-    per worker, not once per face)."""
+    per worker, not once per face). ``warmed``: whether its first face was fitted once untimed
+    (the kernels loaded or compiled, the first setups made: not the time of a fit)."""
 
     def __init__(self, model: CandideModel):
         self.model = model
         self.fitters = Fitters(model)
         self.generators: dict[tuple, SyntheticGenerator] = {}
+        self.warmed = False
 
     def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
         """The :class:`SyntheticGenerator` of ``scheme`` and ``config``."""
@@ -538,9 +540,14 @@ class _EvaluationWorker:
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
     """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``: the face made (synthetic: from its seed) and every configuration fitted."""
+    fit configurations)``: the face made (synthetic: from its seed) and every configuration fitted
+    (the worker's first face twice, timed the second time: ``time_ms`` is the time of a fit, not
+    of loading the kernels)."""
     kind, index, payload, scheme, syn_config, configs = task
     face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
+    if not worker.warmed:  # the worker's first face once untimed: its first fits load the kernels
+        evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks)
+        worker.warmed = True
     return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
                                 with_params=kind == "muct")
 
