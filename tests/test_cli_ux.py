@@ -420,3 +420,36 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
     _, records = _run_task(worker, ("real", 0, face, scheme, None, configs))
     assert [r.variant for r in records] == ["A6", "DLT-S-lambda"] and all(r.ok for r in records)
     assert max(r.time_ms for r in records) < 400 and len(calls) == 4
+
+
+@pytest.mark.parametrize("args, message", [
+    (["fit", "--landmarks", "{pts}", "--image-size", 0, 10],
+     "--image-size must be two whole numbers (width, height) in [1, 1e+06] pixels, got 0 10"),
+    (["fit", "--landmarks", "{pts}", "--image-size", 800, -1],
+     "--image-size must be two whole numbers (width, height) in [1, 1e+06] pixels, got 800 -1"),
+    (["batch", "{pts}", "-o", "{tmp}/B", "--image-size", 0, 10],
+     "--image-size must be two whole numbers (width, height) in [1, 1e+06] pixels, got 0 10"),
+    (["track", "{tmp}/clip.mp4", "--smooth", 2], "--smooth must be in (0, 1], got 2.0"),
+    (["track", "{tmp}/clip.mp4", "--settle-frames", -3], "--settle-frames must be at least 1, got -3"),
+])
+def test_option_errors_name_the_flag_not_a_file(shared_dir, tmp_path, capsys, args, message):
+    (tmp_path / "clip.mp4").write_text("not read: the options are checked first")
+    pts = shared_dir / "images" / "einstein.pts"
+    args = [str(a).format(pts=pts, tmp=tmp_path) for a in args]
+    code, out, err = _run(capsys, [*args, "-o", tmp_path / "out"] if "-o" not in args else args)
+    assert code == 2 and out == "" and err == f"candidefit: error: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
+
+
+def test_a_live_source_that_cannot_be_opened_names_the_flag(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("cv2")
+    from candidefit.errors import InputError
+
+    def refuse(source):
+        raise InputError(f"source {source!r}: OpenCV cannot open it (no such camera, stream or video)",
+                         param="source")
+
+    monkeypatch.setattr("candidefit.photo.live.open_source", refuse)
+    code, out, err = _run(capsys, ["track", "--source", 7, "-o", tmp_path / "b8"])
+    assert code == 2 and not (tmp_path / "b8").exists()
+    assert err == "candidefit: error: --source '7': OpenCV cannot open it (no such camera, stream or video)\n"

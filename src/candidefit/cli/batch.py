@@ -33,6 +33,7 @@ from candidefit.cli.photo import (
     MinScoreOpt,
     PriorOpt,
     UpsampleOpt,
+    _check_image_size,
     _fit_kwargs,
     _interruptible,
     _max_pixels,
@@ -122,6 +123,7 @@ def batch(
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
                                        hinge_weight))
     max_px = _max_pixels(max_pixels)
+    _check_image_size(image_size)
     m = load_model(model)
     with _items_bar(progress and not json_out) as bar, _flags():
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,

@@ -43,7 +43,7 @@ FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--cam
               # fit and track (pipeline and detect)
               "smooth": "--smooth", "settle_frames": "--settle-frames", "min_score": "--min-score",
               "upsample": "--upsample", "detect_scale": "--detect-scale",
-              "detector": "--detector",
+              "detector": "--detector", "source": "--source",
               # evaluate (EvaluationConfig and the MUCT reader)
               "data": "--data", "trials": "--trials", "seed": "--seed", "noise_px": "--noise",
               "landmarks": "--landmarks", "jobs": "--jobs", "variants": "--variants",

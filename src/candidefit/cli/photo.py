@@ -226,6 +226,30 @@ def _max_pixels(value: int | None) -> int:
     return value
 
 
+def _check_image_size(image_size: tuple[int, int] | None) -> None:
+    """Refuse an ``--image-size`` that is not two whole numbers in range, once, before any input
+    is read, in one wording whatever the bad value (the library's, with the flag)."""
+    from candidefit.fit.fitter import COORDINATE_MAX_PX
+
+    if image_size is not None and not all(1 <= v <= COORDINATE_MAX_PX for v in image_size):
+        raise InputError(f"--image-size must be two whole numbers (width, height) in [1, {COORDINATE_MAX_PX:g}] "
+                         f"pixels, got {image_size[0]} {image_size[1]}")
+
+
+def _check_tracking(smooth: float | None, settle_frames: int) -> None:
+    """Refuse a bad ``--smooth`` or ``--settle-frames`` once, before any video is opened (the
+    library's checks, naming the flags)."""
+    from candidefit.photo.pipeline import ExponentialSmoother
+
+    if smooth is not None:
+        try:
+            ExponentialSmoother(smooth)
+        except InputError as exc:
+            raise InputError(cli_message(exc)) from None
+    if settle_frames < 1:
+        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
+
+
 def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None, lambda_s=None,
                 hinge_weight=None) -> dict:
     kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
@@ -366,6 +390,7 @@ def fit(
         images = [image]
     if landmarks is None and image_size is not None:
         raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
+    _check_image_size(image_size)
     if landmarks is not None and len(images) > 1:
         raise InputError(f"--landmarks holds one face of one photo, but {len(images)} photos were given")
     if not images and landmarks is None:
@@ -523,6 +548,7 @@ def track(
         raise InputError(f"--max-frames must be at least 1, got {max_frames}")
     if columns not in ("long", "short"):
         raise InputError(f"--columns must be long or short, got {columns!r}")
+    _check_tracking(smooth, settle_frames)
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
                                        hinge_weight))
     m = load_model(model)
@@ -579,7 +605,8 @@ def track(
                                    res.files["json"]]))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             n_failed += 1
-            _error(_input_error(video, exc))
+            live = source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
+            _error(cli_message(exc) if live else _input_error(video, exc))
             entry["error"] = str(exc)
         summaries.append(entry)
     if json_out:
