@@ -92,8 +92,8 @@ def test_photo_path_is_stored_absolute_and_view_finds_it_from_elsewhere(small_ph
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     pytest.importorskip("cv2")
-    code, _, err = _run(capsys, ["view", work / "out" / "face.json", "-o", "page.html"])
-    assert code == 0 and "was not found" not in err and "photo)" in err, err
+    code, out, err = _run(capsys, ["view", work / "out" / "face.json", "-o", "page.html"])
+    assert code == 0 and "was not found" not in err and out == "wrote page.html (1 frame(s), photo)\n", err
 
 
 def test_fit_json_on_stdout_has_the_keys_of_the_written_file(small_photo, tmp_path, capsys):
@@ -453,3 +453,19 @@ def test_a_live_source_that_cannot_be_opened_names_the_flag(tmp_path, capsys, mo
     code, out, err = _run(capsys, ["track", "--source", 7, "-o", tmp_path / "b8"])
     assert code == 2 and not (tmp_path / "b8").exists()
     assert err == "candidefit: error: --source '7': OpenCV cannot open it (no such camera, stream or video)\n"
+
+
+def test_view_of_a_track_says_video_frame_on_stdout(small_photo, tmp_path, capsys):
+    import numpy as np
+
+    from candidefit.photo.imaging import VideoOverlayWriter, read_image
+
+    img = read_image(small_photo)
+    clip = tmp_path / "clip.avi"
+    with VideoOverlayWriter(clip, fps=10) as w:
+        for k in range(2):
+            w.write(np.roll(img, 2 * k, axis=1))
+    code, _, err = _run(capsys, ["track", clip, "-o", tmp_path, "--method", "A6-WP", "--no-video", "--no-progress"])
+    assert code == 0, err
+    code, out, err = _run(capsys, ["view", tmp_path / "clip_track.csv", "-o", tmp_path / "t.html"])
+    assert code == 0 and err == "" and out == f"wrote {tmp_path / 't.html'} (2 frame(s), video frame)\n"

@@ -149,9 +149,10 @@ def _run(argv, capsys) -> tuple[int, str]:
 
 def test_cli_writes_a_page(tmp_path, shared_dir, model_path, model, capsys):
     src = write_result(shared_dir, model, tmp_path)
-    rc, err = _run(["view", str(src), "--model", str(model_path)], capsys)
+    rc = main(["view", str(src), "--model", str(model_path)])
+    printed = capsys.readouterr().out  # "wrote ..." on stdout, as fit and track say it
     out = tmp_path / "einstein.html"
-    assert rc == 0 and out.is_file() and f"wrote {out}" in err
+    assert rc == 0 and out.is_file() and printed.startswith(f"wrote {out}")
     data = _embedded(out.read_text(encoding="utf-8"))
     assert data["kind"] == "photo" and data["title"] == "einstein.json"
 
@@ -262,6 +263,7 @@ def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, mode
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
+        assert proc.stdout.readline().startswith(f"wrote {tmp_path / 'p.html'}")
         url = proc.stdout.readline().strip()
         assert re.fullmatch(r"http://127\.0\.0\.1:\d+/", url), url
         with urllib.request.urlopen(url, timeout=10) as resp:

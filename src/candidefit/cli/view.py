@@ -13,6 +13,7 @@ import typer
 
 from candidefit.cli.common import ModelOpt, output_folder, stderr_line, warning_line
 from candidefit.errors import InputError
+from candidefit.util.paths import shown_path
 
 __all__ = ["view"]
 
@@ -51,7 +52,8 @@ def view(
     out = output if output is not None else source.with_suffix(".html")
     with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
         write_page(scene, m, out)
-    stderr_line(f"wrote {out} ({len(scene.frames)} frame(s){', photo' if scene.background else ''})")
+    under = "" if scene.background is None else ", video frame" if scene.background.video_frame else ", photo"
+    typer.echo(shown_path(f"wrote {out} ({len(scene.frames)} frame(s){under})"))  # on stdout, as fit and track
     if not serve:
         return
     from candidefit.util.signals import signals_raise

@@ -90,12 +90,15 @@ class Background:
         Of the JPEG.
     scale : float
         JPEG pixels per image pixel (≤ 1; the frames' projections are scaled by it).
+    video_frame : bool
+        A video's first frame (not a photo).
     """
 
     jpeg: bytes
     width: int
     height: int
     scale: float = 1.0
+    video_frame: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -417,7 +420,8 @@ def read_background(path: str | Path) -> Background:
     from candidefit.photo.imaging import iter_video_frames, read_image
 
     path = Path(path)
-    if path.suffix.lower() in VIDEO_SUFFIXES:
+    video = path.suffix.lower() in VIDEO_SUFFIXES
+    if video:
         frames = iter_video_frames(path)
         try:
             _, _, image = next(frames)
@@ -435,7 +439,7 @@ def read_background(path: str | Path) -> Background:
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, _JPEG_QUALITY])
     if not ok:
         raise InputError("cannot encode the image as JPEG", path)
-    return Background(buf.tobytes(), int(image.shape[1]), int(image.shape[0]), image.shape[1] / w)
+    return Background(buf.tobytes(), int(image.shape[1]), int(image.shape[0]), image.shape[1] / w, video)
 
 
 def _load_background(path: str | Path | None, notes: list[str], strict: bool) -> Background | None:
