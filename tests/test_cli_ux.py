@@ -469,3 +469,14 @@ def test_view_of_a_track_says_video_frame_on_stdout(small_photo, tmp_path, capsy
     assert code == 0, err
     code, out, err = _run(capsys, ["view", tmp_path / "clip_track.csv", "-o", tmp_path / "t.html"])
     assert code == 0 and err == "" and out == f"wrote {tmp_path / 't.html'} (2 frame(s), video frame)\n"
+
+
+def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "5000")
+    link = tmp_path / "link.wfm"
+    link.symlink_to(model_path)
+    monkeypatch.chdir(tmp_path)
+    _, info, _ = _run(capsys, ["info", "--model", "link.wfm"])
+    _, where, _ = _run(capsys, ["model", "path", "--model", "link.wfm"])
+    expected = str(Path(model_path).resolve())
+    assert info.splitlines()[0] == f"CANDIDE-3 model {expected}" and where.splitlines()[-1] == f"using: {expected}"

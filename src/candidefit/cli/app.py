@@ -277,7 +277,7 @@ def model_path(model: Path | None = ModelOpt):
 
     for how, p in model_search_path(model):
         typer.echo(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
-    typer.echo(f"using: {find_model(model)}")
+    typer.echo(f"using: {find_model(model).resolve()}")  # the file read: the path 'info' and the results show
 
 
 def _one_blas_thread() -> None:
