@@ -70,10 +70,15 @@ def test_help_is_status_0(argv, capsys):
     assert "Usage" in out and err == ""
 
 
-def test_progress_bar_columns_follow_its_arguments(capsys):
+def test_progress_bar_columns_follow_its_arguments(capsys, monkeypatch):
     """The one bar builder (cli.common.ProgressBar) of track, batch and evaluate: its label, the
-    counts, the rate in the unit given, the ETA only when asked; nothing when disabled."""
+    counts, the rate in the unit given, the ETA only when asked; nothing when disabled. (On a
+    terminal: FORCE_COLOR makes rich take the captured stderr for one; else the bar is plain lines,
+    tests/test_cli_ux.py.)"""
     from candidefit.cli.common import ProgressBar
+
+    monkeypatch.setenv("FORCE_COLOR", "1")
+    monkeypatch.setenv("TERM", "xterm")
 
     with ProgressBar("batch", "items", eta=True) as bar:
         for k in range(6):

@@ -138,7 +138,8 @@ def test_detector_messages_speak_python():
 
 def test_cli_prints_the_flags(einstein_pts, tmp_path, capsys):
     assert main(["fit", "--landmarks", str(einstein_pts), "--image-size", "0", "10"]) == 2
-    assert capsys.readouterr().err == f"candidefit: error: {einstein_pts}: --image-size must be positive, got 0 x 10\n"
+    assert capsys.readouterr().err == ("candidefit: error: --image-size must be two whole numbers (width, height) in "
+                                       "[1, 1e+06] pixels, got 0 10\n")  # an option error: the flag, not the file
     pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     photo = einstein_pts.with_suffix(".jpg")

@@ -224,8 +224,10 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
         with open(tmp_path / flag / "clip_track.csv", newline="") as fh:
             col = [row["warm_start"] for row in csv.DictReader(fh)]
         assert col == ["False"] + ["True" if warm else "False"] * 3
-    # without --json the bar is drawn on stderr (the command's callback), counting to 4 of 4
-    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video"])
+    # without --json the bar is drawn on stderr (the command's callback), counting to 4 of 4 (FORCE_COLOR: rich
+    # takes the captured stderr for a terminal; a log file gets plain lines, tests/test_cli_ux.py)
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video"],
+                           env={"FORCE_COLOR": "1", "TERM": "xterm"})
     assert r.exit_code == 0, r.output
     assert "tracking" in r.stderr and "4/4" in r.stderr and "face in 4 of 4 frames" in r.stdout
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video", "--no-progress"])
@@ -281,10 +283,14 @@ def test_progress_callback_counts_every_frame_without_rich(annotated_face, model
     assert not (tmp_path / "bad").exists()  # refused before anything is written
 
 
-def test_cli_frame_bar_draws_the_counts_on_stderr(capsys):
+def test_cli_frame_bar_draws_the_counts_on_stderr(capsys, monkeypatch):
     """The command line's bar (cli.photo._frame_bar), fed as track_video feeds it: drawn on
-    stderr from the first call, stopped when its block ends, the last count shown."""
+    stderr (a terminal: FORCE_COLOR) from the first call, stopped when its block ends, the last
+    count shown."""
     from candidefit.cli.photo import _frame_bar
+
+    monkeypatch.setenv("FORCE_COLOR", "1")
+    monkeypatch.setenv("TERM", "xterm")
 
     with _frame_bar() as bar:
         for k in range(4):
