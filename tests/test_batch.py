@@ -507,3 +507,21 @@ def test_video_ranges_resume_and_an_old_whole_video_partition_is_kept(scheduler,
     assert (resumed.units, resumed.units_run, resumed.faces) == (1, 0, 6)
     assert [e["kind"] for e in load_manifest(old)["units"]] == ["VideoFile"]
     assert batch.read(old).frame.tolist() == [0, 2, 4, 6, 8, 10]
+
+
+def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir):
+    """A folder that an earlier run planned as one unit of 4 photos (its manifest's part-00000
+    holds 4 items) is planned so again on resuming, so the partition on disk means the same
+    photos; a folder the manifest does not know keeps today's plan (a photo a unit)."""
+    from candidefit.batch.plan import keep_photo_chunks
+
+    units = plan_units([shared_dir / "images"], BatchConfig(), lambda _m: None)
+    assert [u.n_items for u in units] == [1, 1, 1, 1]
+    old = [{"key": units[0].input_key(0), "kind": "PhotoChunk", "items": 4}]
+    kept = keep_photo_chunks(units, old)
+    assert len(kept) == 1 and kept[0].key == units[0].key
+    assert kept[0].files == tuple(f for u in units for f in u.files)
+    old3 = [{"key": units[0].input_key(0), "kind": "PhotoChunk", "items": 3}]
+    assert [u.n_items for u in keep_photo_chunks(units, old3)] == [3, 1]
+    assert keep_photo_chunks(units, [{"key": "input=other/part-00000.parquet", "kind": "PhotoChunk",
+                                      "items": 8}]) == units

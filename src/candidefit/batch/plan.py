@@ -38,7 +38,7 @@ from candidefit.batch.work import BatchConfig
 from candidefit.errors import InputError
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units",
-           "PHOTOS_PER_CHUNK", "keep_whole_videos"]
+           "PHOTOS_PER_CHUNK", "keep_whole_videos", "keep_photo_chunks"]
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -131,6 +131,45 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
             out.append(u)
         elif u.chunk == 0:
             out.append(VideoFile(u.input, u.source, 0, every=u.every, frames=u.frames))
+    return out
+
+
+def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
+    """``units`` with the photos of each folder that an earlier run planned in chunks of another
+    size (a dataset made before folders of under 128 photos were split finer; its manifest's
+    ``items`` of ``part-00000``) chunked as then: its partitions on disk then hold the same photos
+    as the units of the same names, so no photo is fitted twice on resuming.
+
+    Parameters
+    ----------
+    units : list of WorkUnit
+        A plan (:func:`plan_units`).
+    previous_units : iterable of dict
+        The ``units`` of the dataset's manifest (``key``, ``kind``, ``items``).
+
+    Returns
+    -------
+    list of WorkUnit
+    """
+    first = {}
+    for e in previous_units:
+        key = str(e.get("key", ""))
+        if e.get("kind") == PhotoChunk.__name__ and key.endswith("/part-00000.parquet"):
+            first[key] = int(e.get("items") or 0)
+    out: list[WorkUnit] = []
+    k = 0
+    while k < len(units):
+        u = units[k]
+        n_old = first.get(u.input_key(0), 0) if isinstance(u, PhotoChunk) and u.chunk == 0 else 0
+        if n_old <= 0:
+            out.append(u)
+            k += 1
+            continue
+        same = [w for w in units[k:] if isinstance(w, PhotoChunk) and w.input == u.input]
+        files = [f for w in same for f in w.files]
+        out += [PhotoChunk(u.input, u.source, c, files=tuple(files[j:j + n_old]))
+                for c, j in enumerate(range(0, len(files), n_old))]
+        k += len(same)
     return out
 
 

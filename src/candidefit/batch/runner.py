@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from candidefit.batch import dataset
-from candidefit.batch.plan import keep_whole_videos, plan_units
+from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, DetectorSpec, WorkerState, run_unit
 from candidefit.errors import InputError
 from candidefit.fit.options import FitOptions, merge_options
@@ -369,7 +369,7 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     _check_fingerprint(out, previous, fingerprint, settings)
     dataset.remove_stale(out)
     if previous is not None:
-        units = keep_whole_videos(units, previous.get("units", []))
+        units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous)
     on_disk = dataset.done_keys(out)
     todo = [u for u in units if u.key not in on_disk]
