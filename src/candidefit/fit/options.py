@@ -13,6 +13,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.prior import PRIORS
+from candidefit.fit.ridge import check_shape_ridge
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
 from candidefit.geometry.cameras import camera_class
 
@@ -183,6 +184,12 @@ class FitOptions:
         [0, 1e6], scaled with the face size like ``λ_t`` (``scale_invariant``); added to Eq. 10
         by the methods with a prior. 0 (default): no ridge. :data:`SHAPE_RIDGE_SETTING` is the
         setting measured for it (docs/estimator.md, "Which prior").
+    shape_ridge : str or sequence of float
+        The shape ridge's weight per unit, ``λ_s·Σ_j m_j·(d_j·s_j)²``: ``uniform`` (default,
+        ``m_j = 1``), ``observability`` (``m_j ∝ 1/o_j``, ``o_j`` the part of unit ``j``'s
+        column at the feature points that no estimable action unit explains) or the ``m_j``
+        themselves, one finite number ``>= 0`` per shape unit (:mod:`candidefit.fit.ridge`).
+        Only used with ``lambda_s > 0``.
     lambda_floor : float, optional
         λ_t continuation: once the fit has converged with no folded triangle, divide the prior
         weight by ``lambda_relax`` and go on, down to ``lambda_floor`` (same units as
@@ -224,6 +231,7 @@ class FitOptions:
     lambda_floor: float | None = None
     lambda_s: float = 0.0
     lambda_relax: float = LAMBDA_RELAX_DEFAULT
+    shape_ridge: str | tuple[float, ...] = "uniform"
 
     @property
     def camera_kind(self) -> CameraKind:
@@ -293,6 +301,7 @@ class FitOptions:
         if not (1.0 < relax <= LAMBDA_T_MAX):
             raise InputError(f"lambda_relax must be a number in (1, {LAMBDA_T_MAX:g}], got {self.lambda_relax!r}",
                              param="lambda_relax")
+        shape_ridge = check_shape_ridge(self.shape_ridge)
         for name in ("camera_in_blocks", "scale_invariant"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}", param=name)
@@ -300,7 +309,7 @@ class FitOptions:
                        max_iterations=int(self.max_iterations), sweeps=int(self.sweeps), tol=tol,
                        camera_in_blocks=bool(self.camera_in_blocks), scale_invariant=bool(self.scale_invariant),
                        prior_angle=angle, prior_hinge_weight=hinge, lambda_floor=floor, lambda_s=lam_s,
-                       lambda_relax=relax)
+                       lambda_relax=relax, shape_ridge=shape_ridge)
 
 
 def _point_option(value, name: str) -> tuple[float, float]:
