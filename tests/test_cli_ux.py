@@ -480,3 +480,28 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
     _, where, _ = _run(capsys, ["model", "path", "--model", "link.wfm"])
     expected = str(Path(model_path).resolve())
     assert info.splitlines()[0] == f"CANDIDE-3 model {expected}" and where.splitlines()[-1] == f"using: {expected}"
+
+
+def test_fit_takes_the_shape_ridge_weights(shared_dir, capsys):
+    """``--shape-ridge`` reaches FitOptions.shape_ridge: a name or one comma-separated weight per
+    shape unit (the same fit as the library's); bad values are one error naming the flag (a wrong
+    count is found where the fit is prepared, for the landmark file)."""
+    import numpy as np
+
+    from candidefit import fit_landmarks, load_model, read_landmarks
+
+    pts = shared_dir / "images" / "einstein.pts"
+    base = ["fit", "--landmarks", pts, "--image-size", 817, 1024, "--json", "--lambda-s", 3000]
+    weights = [0.0] * 13 + [5.0]
+    m = load_model()
+    for arg, value in (("observability", "observability"), (",".join(map(str, weights)), tuple(weights))):
+        code, out, _ = _run(capsys, [*base, "--shape-ridge", arg])
+        assert code == 0
+        shape = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
+        lib = fit_landmarks(read_landmarks(pts), "ibug68", m, image_size=(817, 1024), lambda_s=3000.0,
+                            shape_ridge=value)
+        np.testing.assert_allclose(shape, lib.shape, rtol=1e-9, atol=1e-12)
+    for value in ("steep", "1,2,x", "1,2", ",".join(["1"] * 13 + ["-1"])):
+        code, _, err = _run(capsys, [*base, "--shape-ridge", value])
+        assert code == 2
+        assert len(_errors(err)) == 1 and "--shape-ridge must" in _errors(err)[0], err

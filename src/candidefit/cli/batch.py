@@ -32,6 +32,7 @@ from candidefit.cli.photo import (
     MethodOpt,
     MinScoreOpt,
     PriorOpt,
+    ShapeRidgeOpt,
     UpsampleOpt,
     _check_image_size,
     _fit_kwargs,
@@ -103,6 +104,7 @@ def batch(
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
     lambda_s: float | None = LambdaSOpt,
+    shape_ridge: str | None = ShapeRidgeOpt,
     hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
@@ -121,7 +123,7 @@ def batch(
     from candidefit.model.lookup import load_model
 
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
-                                       hinge_weight))
+                                       hinge_weight, shape_ridge))
     max_px = _max_pixels(max_pixels)
     _check_image_size(image_size)
     m = load_model(model)

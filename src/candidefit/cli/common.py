@@ -37,7 +37,7 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--camera",
               "focal_length": "--focal-length", "contour": "--contour", "method": "--method",
               "image_size": "--image-size", "prior": "--prior", "lambda_s": "--lambda-s",
-              "prior_hinge_weight": "--hinge-weight",
+              "prior_hinge_weight": "--hinge-weight", "shape_ridge": "--shape-ridge",
               # the model file: find_model / load_model's 'path' (no other error names 'path')
               "path": "--model", "max_pixels": "--max-pixels",
               # fit and track (pipeline and detect)

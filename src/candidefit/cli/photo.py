@@ -62,6 +62,9 @@ PriorOpt = typer.Option(None, "--prior", help="Topology prior: normals (Eq. 9, d
 LambdaSOpt = typer.Option(None, "--lambda-s", help="Weight λ_s of the ridge on the shape parameters (default 0; "
                           "with --prior normals-hinge --hinge-weight 10 --lambda 4.5 --lambda-s 1500: "
                           "SHAPE_RIDGE_SETTING of docs/estimator.md).")
+ShapeRidgeOpt = typer.Option(None, "--shape-ridge", help="Weight per shape unit of the --lambda-s ridge: uniform "
+                             "(default), observability, or one comma-separated weight per shape unit "
+                             "(docs/estimator.md).")
 HingeOpt = typer.Option(None, "--hinge-weight",
                         help="Weight β of the fold penalty of --prior normals-hinge (default 100).")
 LambdaCOpt = typer.Option(None, "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")
@@ -251,10 +254,12 @@ def _check_tracking(smooth: float | None, settle_frames: int) -> None:
 
 
 def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior=None, lambda_s=None,
-                hinge_weight=None) -> dict:
+                hinge_weight=None, shape_ridge=None) -> dict:
     kw = {"method": method, "camera": camera, "contour": contour, "focal_length": focal_length}
     if lambda_s is not None:
         kw["lambda_s"] = lambda_s
+    if shape_ridge is not None:
+        kw["shape_ridge"] = _shape_ridge_arg(shape_ridge)
     if hinge_weight is not None:
         kw["prior_hinge_weight"] = hinge_weight
     if prior is not None:
@@ -264,6 +269,19 @@ def _fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior
     if lambda_c is not None:
         kw["lambda_c"] = lambda_c
     return kw
+
+
+def _shape_ridge_arg(text: str):
+    """``--shape-ridge``: a name (``FitOptions.shape_ridge`` validates it), or comma-separated
+    numbers as a tuple of floats."""
+    parts = [t.strip() for t in text.split(",")]
+    if len(parts) == 1:
+        return parts[0]
+    try:
+        return tuple(float(t) for t in parts)
+    except ValueError:
+        raise InputError(f"--shape-ridge must be uniform, observability or comma-separated numbers (one weight "
+                         f"per shape unit), got {text!r}") from None
 
 
 def _options(kw: dict):
@@ -356,6 +374,7 @@ def fit(
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
     lambda_s: float | None = LambdaSOpt,
+    shape_ridge: str | None = ShapeRidgeOpt,
     hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
@@ -398,7 +417,7 @@ def fit(
     if landmarks is not None and not images and image_size is None:
         raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
-                                       hinge_weight))
+                                       hinge_weight, shape_ridge))
     m = load_model(model)
     try:
         get_scheme(scheme, m)  # an unknown --scheme is an error also when it is not used (detection)
@@ -508,6 +527,7 @@ def track(
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
     lambda_s: float | None = LambdaSOpt,
+    shape_ridge: str | None = ShapeRidgeOpt,
     hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
@@ -550,7 +570,7 @@ def track(
         raise InputError(f"--columns must be long or short, got {columns!r}")
     _check_tracking(smooth, settle_frames)
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
-                                       hinge_weight))
+                                       hinge_weight, shape_ridge))
     m = load_model(model)
     check_output_dir(output)
     used = {"detector": detector_name, "scheme": detector_scheme(detector_name)}
@@ -668,6 +688,7 @@ def demo(
     lambda_t: float | None = LambdaOpt,
     prior: str | None = PriorOpt,
     lambda_s: float | None = LambdaSOpt,
+    shape_ridge: str | None = ShapeRidgeOpt,
     hinge_weight: float | None = HingeOpt,
     lambda_c: float | None = LambdaCOpt,
     camera: str | None = CameraOpt,
@@ -695,7 +716,7 @@ def demo(
     if not names:
         raise InputError(f"--images: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     options = _options(_fit_kwargs(method, lambda_t, lambda_c, camera, focal_length, contour, prior, lambda_s,
-                                       hinge_weight))
+                                       hinge_weight, shape_ridge))
     max_px = _max_pixels(max_pixels)
     m = load_model(model)
     check_output_dir(output)

@@ -114,7 +114,7 @@ def check_shape_ridge(value) -> str | tuple[float, ...]:
                          f"(one weight per shape unit), got {value!r}", param="shape_ridge")
     weights = tuple(float(v) for v in items)
     if not all(math.isfinite(w) and w >= 0.0 for w in weights):
-        raise InputError(f"shape_ridge weights must be finite numbers >= 0, got {value!r}", param="shape_ridge")
+        raise InputError(f"shape_ridge must be finite weights >= 0, got {value!r}", param="shape_ridge")
     return weights
 
 
