@@ -48,6 +48,8 @@ OPTIONS = {
     "prior_angle": (st.one_of(st.none(), st.floats(1.0, 90.0)), st.sampled_from(BAD_NUMBERS + [0.0, 120.0])),
     "lambda_floor": (st.one_of(st.none(), st.floats(0.0, 10.0)), st.sampled_from(BAD_NUMBERS)),
     "lambda_s": (st.floats(0.0, 1e4), st.sampled_from(BAD_NUMBERS + [-1.0])),
+    "shape_ridge": (st.sampled_from(["uniform", "observability", (0.5,) * 14, [2.0] * 14]),
+                    st.sampled_from(["steep", None, 1.0, (1.0,) * 13, [-1.0] * 14, [float("nan")] * 14])),
     "unknown_option": (st.nothing(), st.just(1)),
 }
 BAD_SIZES = [(0, 10), (np.nan, 5), "big", (640,), (1.5, 2.0)]
