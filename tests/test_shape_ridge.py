@@ -147,3 +147,21 @@ def test_bad_shape_ridge_refused(model, faces, value):
     with pytest.raises(InputError, match="shape_ridge") as e:
         fit_landmarks(fs[0].landmarks, scheme, model, image_size=fs[0].image_size, lambda_s=10.0, shape_ridge=value)
     assert e.value.param == "shape_ridge"
+
+
+def test_muct_between_subject_weights_are_one_positive_weight_per_unit(model):
+    """MUCT_BETWEEN_SUBJECT_WEIGHTS: one positive weight per CANDIDE-3 shape unit, geometric mean 1
+    over the 13 units muct68 estimates (to their 4 digits), 1 for the unit it does not ("Cheeks z"),
+    the two small eye units weighted most; a Fitter takes them as they are."""
+    from candidefit.fit.ridge import MUCT_BETWEEN_SUBJECT_WEIGHTS as W
+
+    names = model.shape_unit_names
+    m = np.asarray(W)
+    assert m.shape == (model.n_shape_units,) and np.all(m > 0)
+    setup = Fitter(model, "muct68", shape_ridge=W).setup()
+    est = setup.free[setup.free < model.n_shape_units]
+    assert [names[j] for j in range(len(names)) if j not in est] == ["Cheeks z"] and m[names.index("Cheeks z")] == 1
+    assert np.exp(np.mean(np.log(m[est]))) == pytest.approx(1.0, abs=2e-3)
+    assert {names[j] for j in np.argsort(m)[-2:]} == {"Eyes, width", "Eyes, height"}
+    np.testing.assert_allclose(setup.shape_ridge_weights[setup.free < model.n_shape_units], m[est] * _d2(model)[est],
+                               rtol=1e-14)

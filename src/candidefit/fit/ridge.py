@@ -11,6 +11,9 @@ vertex displacement of shape unit ``j``). Its multipliers ``m_j`` are chosen by 
   correlation the subsets ``U_k`` are split by, :mod:`candidefit.fit.subsets`), floored at
   :data:`OBSERVABILITY_FLOOR`; normalised to geometric mean 1 over the estimable units, so
   that ``λ_s`` keeps its scale.
+
+:data:`MUCT_BETWEEN_SUBJECT_WEIGHTS` are given weights measured on MUCT: a Gaussian prior on
+the shape with each unit's spread across people (docs/estimator.md, "Which prior").
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from candidefit.fit.subsets import correlation_matrix
 
 __all__ = [
     "SHAPE_RIDGES",
+    "MUCT_BETWEEN_SUBJECT_WEIGHTS",
     "OBSERVABILITY_FLOOR",
     "check_shape_ridge",
     "shape_observability",
@@ -35,6 +39,15 @@ __all__ = [
 #: Smallest observability ``o_j`` of the ``observability`` weights (a unit the action units
 #: explain fully gets at most ``1/0.05`` = 20 times the ridge of a unit they do not explain).
 OBSERVABILITY_FLOOR = 0.05
+#: Multipliers ``m_j ∝ 1/σ_b,j²`` of CANDIDE-3's 14 shape units (``shape_ridge=`` these):
+#: ``σ_b,j²`` the between-subject variance (one-way ANOVA, as the identity ICC) of ``d_j·s_j`` in
+#: the default fits (paper prior, ``λ_t = 10``) of the 2,500 MUCT faces of the even-numbered
+#: subjects (``muct68``, all cameras, mirrored faces mirrored back); geometric mean 1 over the 13
+#: units muct68 estimates, "Cheeks z" (not estimated) 1. ``λ_s·Σ_j m_j·(d_j·s_j)²`` is then
+#: ``∝ λ_s·Σ_j s_j²/Var_b(s_j)``: a diagonal Gaussian prior on the shape with the spread of
+#: MUCT's people. The small eye units ("Eyes, width", "Eyes, height") get the strongest ridge.
+MUCT_BETWEEN_SUBJECT_WEIGHTS: tuple[float, ...] = (
+    0.1564, 0.258, 0.2414, 22.98, 95.18, 0.6591, 1.0, 1.254, 0.2748, 0.6134, 0.2384, 0.4148, 7.746, 0.4399)
 
 
 def shape_observability(S_I: np.ndarray, A_I: np.ndarray) -> np.ndarray:
