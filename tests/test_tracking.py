@@ -4,7 +4,9 @@ detection every N frames with the landmarks tracked in between (RedetectionPolic
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -256,6 +258,8 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     assert res.warm_start_rejected == [(2, "fit error")]
     s = res.summary()
     assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [2])
+    assert s["options"] == FitOptions().validated().to_dict()  # how the frames were fitted
+    assert json.loads(Path(res.files["json"]).read_text())["options"] == s["options"]
     assert any("warm start rejected on 1 of 4 frames (fit error)" in w for w in res.warnings)
 
 

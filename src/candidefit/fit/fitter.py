@@ -634,6 +634,7 @@ class _Prepared:
     parameter_fields: dict
     #: the basis ``[S A]`` (N, 3, K) as a (3N, K) matrix (a view)
     basis_rows: np.ndarray
+    options: FitOptions | None = None
 
     @classmethod
     def of(cls, fitter: Fitter, setup: FitSetup) -> _Prepared:
@@ -662,7 +663,7 @@ class _Prepared:
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
         return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
                    options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, fields, setup.basis.reshape(-1, K))
+                   options.focal_length, fields, setup.basis.reshape(-1, K), options)
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
@@ -692,7 +693,8 @@ class _Prepared:
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy())
         return FitResult(method=self.method_name, camera=out.camera, parameters=parameters,
-                         diagnostics=diagnostics, mesh=mesh, image_size=image_size, focal_length=self.focal_length)
+                         diagnostics=diagnostics, mesh=mesh, image_size=image_size, focal_length=self.focal_length,
+                         options=self.options)
 
 
 # ------------------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Literal, get_args
 
@@ -232,6 +233,29 @@ class FitOptions:
     lambda_s: float = 0.0
     lambda_relax: float = LAMBDA_RELAX_DEFAULT
     shape_ridge: str | tuple[float, ...] = "uniform"
+
+    def to_dict(self) -> dict:
+        """Every option (the dataclass fields, in order) as JSON values: the record of how a
+        result was fitted (``FitResult.to_dict()["options"]``); :meth:`from_dict` reads it back."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        if d["principal_point"] is not None:
+            d["principal_point"] = [float(v) for v in d["principal_point"]]
+        return d
+
+    @classmethod
+    def from_dict(cls, d) -> FitOptions:
+        """The options recorded by :meth:`to_dict` (missing fields take their defaults), validated.
+
+        Raises
+        ------
+        InputError
+            ``d`` is not a mapping, has a key that is not an option (``param`` = the key), or a
+            bad value.
+        """
+        if not isinstance(d, Mapping):
+            raise InputError(f"options must be a mapping of option names to values, got {type(d).__name__}",
+                             param="options")
+        return merge_options(None, dict(d))
 
     @property
     def camera_kind(self) -> CameraKind:

@@ -35,6 +35,7 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.fit.checks import WARNING_CODES, FitWarning, numeric_warnings, pose_checks
+from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, PinholeCamera, camera_from_dict
 from candidefit.io import mesh as mesh_io
 from candidefit.model.candide import CandideModel, lookup_unit
@@ -288,6 +289,9 @@ class FitResult:
         The image's ``(width, height)``, if known.
     focal_length : float or None
         The focal length the user gave, if any (pixels).
+    options : FitOptions or None
+        The options the fit ran with (validated; None for a result reloaded from a file written
+        before they were recorded).
     """
 
     method: str
@@ -297,6 +301,7 @@ class FitResult:
     mesh: FitMesh
     image_size: tuple[int, int] | None = None
     focal_length: float | None = None
+    options: FitOptions | None = None
     #: filled by the first :meth:`estimate_head_pose` (this object's own memo, not a module cache)
     _head_pose: _HeadPose | None = field(default=None, init=False, repr=False)
 
@@ -629,6 +634,7 @@ class FitResult:
             "model_points": m.model_points,
             "image_size": None if self.image_size is None else list(self.image_size),
             "focal_length": self.focal_length,
+            "options": None if self.options is None else self.options.to_dict(),
         }
         return to_jsonable(d)
 
@@ -779,9 +785,11 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
         landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
     size = d.get("image_size")
     focal = d.get("focal_length")
+    options = d.get("options")  # None in files written before the options were recorded
     result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
                  image_size=None if size is None else (int(size[0]), int(size[1])),
-                 focal_length=None if focal is None else float(focal))
+                 focal_length=None if focal is None else float(focal),
+                 options=None if options is None else FitOptions.from_dict(options))
     pose = d["pose"]
     state = failed if pose is None else _HeadPose(camera_from_dict(pose), None, numeric)  # type: ignore[arg-type]
     if state is None:  # no pose and no no_head_pose warning: an older file; say so

@@ -1160,6 +1160,8 @@ class TrackResult:
     model_fingerprint : str or None
         :attr:`CandideModel.fingerprint <candidefit.model.candide.CandideModel.fingerprint>` of
         the model tracked with.
+    options : FitOptions or None
+        The fit options the frames were fitted with.
     """
 
     rows: list
@@ -1174,6 +1176,7 @@ class TrackResult:
     timing: dict = field(default_factory=dict)
     detect_every: int = 1
     model_fingerprint: str | None = None
+    options: FitOptions | None = None
 
     @property
     def n_frames(self) -> int:
@@ -1213,13 +1216,15 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``model_fingerprint``, counts (``warm_start_rejected``: frames refitted cold;
-        ``frames_detected``: frames scanned by the face detector), ``complete``,
+        """JSON-able summary: ``model_fingerprint``, ``options`` (:meth:`FitOptions.to_dict`), counts
+        (``warm_start_rejected``: frames refitted cold; ``frames_detected``: frames scanned by the
+        face detector), ``complete``,
         ``interrupted_by``, shared shape, per-stage ``timing`` (seconds and frames per second),
         files, warnings."""
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
         return to_jsonable({"model_fingerprint": self.model_fingerprint,
+                       "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
                        "interrupted_by": None if self.interrupted is None else signal.Signals(self.interrupted).name,
@@ -1437,7 +1442,7 @@ def track_video(
         finally:
             frames.close()
         extra = {"redetected": redetected, "timing": stages, "detect_every": policy.every,
-                 "model_fingerprint": model.fingerprint}
+                 "model_fingerprint": model.fingerprint, "options": opts}
         try:
             return _commit_track(fset, writer, video, stem, rows, table_cols, fixed_shape, wlist, rejected,
                                  interrupted, extra, exports, manifest)
