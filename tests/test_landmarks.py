@@ -15,12 +15,16 @@ from candidefit.errors import InputError
 from candidefit.fit.schemes import (
     IBUG49_FROM_IBUG68,
     IBUG68_NAMES,
+    SCHEME_NAMES,
     LandmarkScheme,
     all_vertices,
     get_scheme,
     ibug49,
     ibug68,
     muct68,
+    read_scheme_csv,
+    scheme_csv_text,
+    write_scheme_csv,
 )
 from candidefit.io.landmarks import (
     format_pts,
@@ -227,6 +231,60 @@ def test_scheme_csv_errors(tmp_path, model, text, line, match):
         get_scheme(p, model)
     assert ei.value.path == str(p) and ei.value.line == line
     assert str(ei.value).startswith(f"{p}:{line}: ")
+
+
+def test_muct68_round_trips_through_a_scheme_csv_with_its_ten_edge_pairs(tmp_path, model):
+    """write_scheme_csv -> --scheme FILE: the same scheme (name, points, pairs, contour, names, the
+    ten pairs between two vertices with their exact t)."""
+    s = muct68()
+    assert int(np.count_nonzero(s.edge_t)) == 10
+    path = write_scheme_csv(s, tmp_path / "muct68.csv")
+    back = get_scheme(str(path), model)
+    assert back == s and back.fingerprint == s.fingerprint
+    np.testing.assert_array_equal(back.edge_vertices, s.edge_vertices)
+    np.testing.assert_array_equal(back.edge_t, s.edge_t)  # exact: edge_t written with all its digits
+    rows = path.read_text().splitlines()
+    assert rows[0] == "point,vertex,contour,edge_vertex,edge_t,name"
+    assert "46,76,0,59,0.35,left nostril" in rows and len(rows) == 1 + 68  # 47 pairs, 21 points without a vertex
+    # the pairs' points land where the built-in puts them
+    np.testing.assert_allclose(back.pair_points(model.vertices), s.pair_points(model.vertices), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name", SCHEME_NAMES)
+def test_every_built_in_scheme_round_trips_through_csv(tmp_path, model, name):
+    s = get_scheme(name, model)
+    (tmp_path / f"{s.name}.csv").write_text(scheme_csv_text(s))
+    assert read_scheme_csv(tmp_path / f"{s.name}.csv", model) == s
+
+
+def test_scheme_csv_edge_columns(tmp_path, model):
+    """A hand-written file with the optional columns: a pair between two vertices, one at its
+    vertex (both cells empty), a named point without a vertex."""
+    p = _write(tmp_path, "mine.csv", "point,vertex,edge_vertex,edge_t,name\n0,53,56,0.25,corner\n"
+                                     "1,20,,,other\n3,,,,tip\n")
+    s = get_scheme(p, model)
+    assert (s.n_points, len(s), s.point_names) == (4, 2, ("corner", "other", "", "tip"))
+    assert s.edge_vertices.tolist() == [56, 20] and s.edge_t.tolist() == [0.25, 0.0]
+
+
+@pytest.mark.parametrize("text, line, match", [
+    ("point,vertex,edge_vertex,edge_t\n1,53,56,1.5\n", 2, r"edge_t must be in \[0, 1\]"),
+    ("point,vertex,edge_vertex,edge_t\n1,53,56,-0.1\n", 2, r"edge_t must be in \[0, 1\]"),
+    ("point,vertex,edge_vertex,edge_t\n0,20,,\n1,53,56,x\n", 3, "edge_t 'x' is not a number"),
+    ("point,vertex,edge_vertex,edge_t\n1,53,113,0.5\n", 2, "edge_vertex 113 out of range"),
+    ("point,vertex,edge_vertex,edge_t\n1,53,4,0.5\n", 2, "edge_vertex 4 is used by no triangle"),
+    ("point,vertex,edge_vertex,edge_t\n1,53,53,0.5\n", 2, "edge_vertex 53 is the pair's vertex itself"),
+    ("point,vertex,edge_vertex,edge_t\n1,53,56,\n", 2, "must both be given"),
+    ("point,vertex,contour,edge_vertex,edge_t\n1,62,1,61,0.5\n", 2, "contour point must sit at its vertex"),
+    ("point,vertex,contour,edge_vertex,edge_t\n1,,0,61,0.5\n", 2, "without a vertex"),
+    ("point,vertex,edge_vertex\n1,53,56\n", 1, "both 'edge_vertex' and 'edge_t'"),
+])
+def test_scheme_csv_edge_errors_name_file_and_line(tmp_path, model, text, line, match):
+    p = _write(tmp_path, "bad.csv", text)
+    with pytest.raises(InputError, match=match) as ei:
+        get_scheme(p, model)
+    assert ei.value.path == str(p) and ei.value.line == line
+    assert str(ei.value).startswith(f"{p}:{line}: ") and "\n" not in str(ei.value)
 
 
 def test_scheme_csv_missing_and_empty(tmp_path, model):

@@ -93,7 +93,7 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 def subsets(
     landmarks: str = typer.Option(
         "ibug68", "--landmarks",
-        help=f"Landmark scheme: {SCHEMES}, or a CSV file (point,vertex).",
+        help=f"Landmark scheme: {SCHEMES}, or a CSV file (point,vertex[,contour][,edge_vertex,edge_t][,name]).",
     ),
     lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
     full: bool = typer.Option(

@@ -7,7 +7,8 @@ inner points, the MUCT/300-W subset used in the paper), :func:`muct68` (the firs
 MUCT markup, the paper's data set), :func:`mediapipe468` / :func:`mediapipe478` (MediaPipe Face
 Mesh, without / with the irises) and :func:`all_vertices` (every used vertex is a feature point,
 for synthetic data). :meth:`LandmarkScheme.restricted` drops the pairs of unavailable points (a
-per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file.
+per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file
+(:func:`read_scheme_csv`); :func:`write_scheme_csv` writes any scheme in that form.
 
 Landmark files are read by :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and written by
 :func:`write_pts`; every malformed file raises :class:`~candidefit.errors.InputError` naming the
@@ -20,6 +21,8 @@ means the subject's right, so the subject's right eye (points 36-41) has negativ
 
 from __future__ import annotations
 
+import csv
+import io
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
@@ -30,7 +33,7 @@ from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
 from candidefit.model.candide import fingerprint_of
-from candidefit.util.text import _csv_rows, _int_cell, _read_text, _show
+from candidefit.util.text import _csv_rows, _int_cell, _number, _read_text, _show
 
 __all__ = [
     "LandmarkScheme",
@@ -43,6 +46,8 @@ __all__ = [
     "all_vertices",
     "get_scheme",
     "read_scheme_csv",
+    "scheme_csv_text",
+    "write_scheme_csv",
     "SCHEME_NAMES",
     "IBUG68_NAMES",
     "IBUG49_FROM_IBUG68",
@@ -640,26 +645,97 @@ _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f", ""}
 
 
-def _scheme_header(cells: list[str], path: Path, lineno: int) -> tuple[list[str], int, int, int | None]:
-    """The lower-cased header of a scheme CSV file and the columns of its point, vertex and
-    (optional) contour cells; InputError naming the file and line if either of the first two
-    is missing."""
+#: The optional columns of a scheme CSV file besides ``contour``: a pair's second vertex and
+#: its weight ``t`` (:attr:`LandmarkScheme.edge_vertices`, :attr:`LandmarkScheme.edge_t`), and
+#: the point's name (:attr:`LandmarkScheme.point_names`).
+_EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL = "edge_vertex", "edge_t", "name"
+
+
+@dataclass(frozen=True)
+class _SchemeColumns:
+    """The columns of a scheme CSV file (indices into a row; None: not in the file)."""
+
+    header: list[str]
+    point: int
+    vertex: int
+    contour: int | None
+    edge_vertex: int | None
+    edge_t: int | None
+    name: int | None
+
+
+def _scheme_header(cells: list[str], path: Path, lineno: int) -> _SchemeColumns:
+    """The columns of a scheme CSV file from its header; InputError naming the file and line if
+    the point or vertex column is missing, or only one of ``edge_vertex`` and ``edge_t`` is given."""
     header = [c.lower() for c in cells]
     pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
     vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
-    cc = header.index("contour") if "contour" in header else None
+
+    def col(name: str) -> int | None:
+        return header.index(name) if name in header else None
+
     if pc is None or vc is None:
         raise InputError("scheme CSV header must name the columns 'point,vertex' "
-                         f"(optionally ',contour'), found {_show(','.join(cells))}", path, lineno)
-    return header, pc, vc, cc
+                         f"(optionally ',contour,edge_vertex,edge_t,name'), found {_show(','.join(cells))}",
+                         path, lineno)
+    ec, tc = col(_EDGE_VERTEX_COL), col(_EDGE_T_COL)
+    if (ec is None) != (tc is None):
+        raise InputError("scheme CSV header must name both 'edge_vertex' and 'edge_t' (the second vertex of a "
+                         f"pair and its weight t) or neither, found {_show(','.join(cells))}", path, lineno)
+    return _SchemeColumns(header, pc, vc, col("contour"), ec, tc, col(_NAME_COL))
+
+
+def _csv_vertex(cell: str, what: str, n_vertices: int, used: set, path: Path, lineno: int) -> int:
+    """A vertex cell as a vertex the model's triangles use; InputError naming the file and line."""
+    v = _int_cell(cell, what, path, lineno)
+    if not 0 <= v < n_vertices:
+        raise InputError(f"{what} {v} out of range 0..{n_vertices - 1}", path, lineno)
+    if v not in used:
+        raise InputError(f"{what} {v} is used by no triangle of the model (a duplicate position); "
+                         "pair the point with the vertex the mesh uses", path, lineno)
+    return v
+
+
+def _csv_edge(cells: list[str], cols: _SchemeColumns, v: int, contour: bool, n_vertices: int, used: set,
+              path: Path, lineno: int) -> tuple[int, float]:
+    """The second vertex and weight ``t`` of a pair (``(v, 0.0)``: at its vertex, both cells
+    empty); InputError naming the file and line for one cell without the other, an unknown
+    vertex, a second vertex equal to the first, ``t`` outside [0, 1], or a contour pair off its
+    vertex."""
+    if cols.edge_vertex is None or cols.edge_t is None:
+        return v, 0.0
+    ec, tc = cells[cols.edge_vertex], cells[cols.edge_t]
+    if not ec and not tc:
+        return v, 0.0
+    if not ec or not tc:
+        raise InputError("edge_vertex and edge_t must both be given (a point between two vertices) "
+                         "or both be empty (a point at its vertex)", path, lineno)
+    v2 = _csv_vertex(ec, "edge_vertex", n_vertices, used, path, lineno)
+    if v2 == v:
+        raise InputError(f"edge_vertex {v2} is the pair's vertex itself; give another vertex (or leave "
+                         "edge_vertex and edge_t empty)", path, lineno)
+    t = _number(tc, path, lineno, "edge_t")
+    if not 0.0 <= t <= 1.0:
+        raise InputError(f"edge_t must be in [0, 1] (0: at the vertex, 1: at edge_vertex), found {_show(tc)}",
+                         path, lineno)
+    if contour and t != 0.0:
+        raise InputError("a contour point must sit at its vertex (edge_t 0): the dynamic contour moves it "
+                         "along the outline", path, lineno)
+    return v2, t
 
 
 def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
-    """Read a scheme from a CSV file with header ``point,vertex[,contour]``.
+    """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``.
 
     The header of ``../shared/landmarks/ibug68_to_candide3.csv``
     (``ibug68_index_0based,candide3_vertex``) is accepted too. Lines starting with ``#`` and
-    blank lines are skipped. ``contour`` is 0/1 (or true/false, yes/no).
+    blank lines are skipped. ``contour`` is 0/1 (or true/false, yes/no). ``edge_vertex`` and
+    ``edge_t`` (both or neither) put a pair between its vertex and a second one, at
+    ``(1 − t)·v[vertex] + t·v[edge_vertex]`` (:attr:`LandmarkScheme.edge_t`; both cells empty:
+    at its vertex). ``name`` names the points (:attr:`LandmarkScheme.point_names`; a point
+    without a row is named ``''``). A row with an empty ``vertex`` is a point without a vertex
+    (it counts towards ``n_points`` and carries its name). :func:`write_scheme_csv` writes this
+    form.
 
     Parameters
     ----------
@@ -680,7 +756,9 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
     ------
     InputError
         Naming the file and line: unreadable or empty file, bad header, wrong column count,
-        non-integer, negative point, vertex out of range or unused, duplicate point.
+        non-integer, negative point, vertex or edge_vertex out of range or unused, edge_vertex
+        equal to the vertex, edge_t not a number in [0, 1] (or not 0 on a contour point),
+        duplicate point.
     """
     path = Path(path)
     text, _ = _read_text(path, "scheme")
@@ -694,10 +772,13 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
     first = next(rows, None)
     if first is None:
         raise InputError("empty scheme file", path)
-    header, pc, vc, cc = _scheme_header([c.strip() for c in first[1]], path, first[0])
+    cols = _scheme_header([c.strip() for c in first[1]], path, first[0])
+    header, pc, vc, cc = cols.header, cols.point, cols.vertex, cols.contour
     points: list[int] = []
     vertices: list[int] = []
     contour: list[bool] = []
+    edges: list[tuple[int, float]] = []
+    names: dict[int, str] = {}
     seen: dict[int, int] = {}  # point -> the line it is on
     for lineno, row in rows:
         cells = [c.strip() for c in row]
@@ -705,34 +786,102 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
             raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
                              path, lineno)
         p = _int_cell(cells[pc], "point", path, lineno)
-        v = _int_cell(cells[vc], "vertex", path, lineno)
         if p < 0:
             raise InputError(f"negative point index {p}", path, lineno)
-        if not 0 <= v < n_vertices:
-            raise InputError(f"vertex {v} out of range 0..{n_vertices - 1}", path, lineno)
-        if v not in used:
-            raise InputError(f"vertex {v} is used by no triangle of the model (a duplicate position); "
-                             "pair the point with the vertex the mesh uses", path, lineno)
         if p in seen:
             raise InputError(f"point {p} listed twice (first on line {seen[p]})", path, lineno)
         seen[p] = lineno
+        if cols.name is not None:
+            names[p] = cells[cols.name]
         c = False
         if cc is not None:
             val = cells[cc].lower()
             if val not in _TRUE | _FALSE:
                 raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cc])}", path, lineno)
             c = val in _TRUE
+        if not cells[vc]:  # a point without a vertex: its name and the point count only
+            if c or any(cells[k] for k in (cols.edge_vertex, cols.edge_t) if k is not None):
+                raise InputError("a point without a vertex cannot be a contour point or have an edge_vertex",
+                                 path, lineno)
+            continue
+        v = _csv_vertex(cells[vc], "vertex", n_vertices, used, path, lineno)
+        edges.append(_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
         points.append(p)
         vertices.append(v)
         contour.append(c)
     if not points:
         raise InputError("scheme file has a header but no pairs", path)
+    top = max(seen)
     if n_points is None:
-        n_points = 68 if header[pc] == "ibug68_index_0based" and max(points) < 68 else max(points) + 1
-    elif max(points) >= n_points:
-        raise InputError(f"point {max(points)} out of range for {n_points} points", path, seen[max(points)])
-    names = IBUG68_NAMES if n_points == 68 and header[pc] == "ibug68_index_0based" else None
-    return LandmarkScheme(path.stem, n_points, points, vertices, contour, names)
+        n_points = 68 if header[pc] == "ibug68_index_0based" and top < 68 else top + 1
+    elif top >= n_points:
+        raise InputError(f"point {top} out of range for {n_points} points", path, seen[top])
+    point_names: tuple[str, ...] | None = None
+    if cols.name is not None:
+        point_names = tuple(names.get(k, "") for k in range(n_points))
+    elif n_points == 68 and header[pc] == "ibug68_index_0based":
+        point_names = IBUG68_NAMES
+    v2, t = zip(*edges, strict=True)
+    return LandmarkScheme(path.stem, n_points, points, vertices, contour, point_names, v2, t)
+
+
+def scheme_csv_text(scheme: LandmarkScheme) -> str:
+    """The scheme as the CSV text :func:`read_scheme_csv` reads back to an equal scheme (read from
+    a file named ``{scheme.name}.csv``).
+
+    Columns ``point,vertex,contour,edge_vertex,edge_t,name``: the pairs in the scheme's order
+    (``edge_vertex``/``edge_t`` empty for a pair at its vertex; ``edge_t`` with all its digits),
+    then the points without a vertex (empty ``vertex``), so that ``n_points`` and every point
+    name are kept.
+
+    Parameters
+    ----------
+    scheme : LandmarkScheme
+
+    Returns
+    -------
+    str
+    """
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["point", "vertex", "contour", _EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL])
+    names = scheme.point_names
+
+    def name(p: int) -> str:
+        return "" if names is None else names[p]
+
+    for p, v, c, v2, t in zip(scheme.point_indices.tolist(), scheme.vertex_indices.tolist(), scheme.contour.tolist(),
+                              scheme.edge_vertices.tolist(), scheme.edge_t.tolist(), strict=True):
+        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", name(p)])
+    paired = set(scheme.point_indices.tolist())
+    for p in range(scheme.n_points):
+        if p not in paired:
+            w.writerow([p, "", 0, "", "", name(p)])
+    return out.getvalue()
+
+
+def write_scheme_csv(scheme: LandmarkScheme, path) -> Path:
+    """Write :func:`scheme_csv_text` to ``path`` atomically (``--scheme FILE`` and
+    :func:`get_scheme` read it back; name the file ``{scheme.name}.csv`` to keep the name).
+
+    Parameters
+    ----------
+    scheme : LandmarkScheme
+    path : str or Path
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    InputError
+        The file cannot be written (naming it).
+    """
+    from candidefit.util.atomic import write_file
+
+    return write_file(path, scheme_csv_text(scheme))
 
 
 def get_scheme(name_or_path, model=None) -> LandmarkScheme:
