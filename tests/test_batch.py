@@ -92,7 +92,8 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
     s = batch.run([muct_slice], tmp_path / "out", scheduler=scheduler, chunk_size=25, model=model,
                   warn=warned.append)
     assert (s.faces, s.failures, s.units, s.units_run, s.workers) == (90, 2, 5, 5, 2)
-    assert len(warned) == 2 and all(str(muct_slice) in w for w in warned)
+    assert warned == []  # the 2 bad rows are reported once, by their error rows (s.failed), not also warned
+    assert len(s.failed) == 2 and all(line.startswith(f"{muct_slice}:") for line in s.failed)
     df = batch.read(tmp_path / "out")
     assert len(df) == 92
     import pandas as pd
@@ -282,6 +283,24 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     _same(batch.read(out), df)
 
 
+def test_cli_reports_a_bad_input_once_beside_a_good_one(scheduler, shared_dir, tmp_path, capsys):
+    """``candidefit batch GOOD MISSING``: the missing file is one error line naming it (the
+    failure row), not also a warning; exit 1 (some faces, some failures)."""
+    from candidefit.cli.app import main
+
+    gone = tmp_path / "gone.pts"
+    rc = main(["batch", str(shared_dir / "images" / "einstein.pts"), str(gone), "--image-size", "817", "1024",
+               "-o", str(tmp_path / "o"), "--scheduler", scheduler, "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.count(str(gone)) == 1 and f"candidefit: error: {gone}: no such file or folder" in err
+    assert "candidefit: warning: " not in err
+    # nothing to fit at all: still one error, naming the file, and nothing written
+    rc = main(["batch", str(gone), "-o", str(tmp_path / "o2"), "--scheduler", scheduler, "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count(str(gone)) == 1 and not (tmp_path / "o2").exists()
+
+
 @pytest.mark.slow
 def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsys):
     """``candidefit batch --json``: one JSON object (the summary); exit 1 when some rows failed."""
@@ -295,7 +314,8 @@ def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsy
     assert rc == 1
     d = json.loads(captured.out)
     assert (d["faces"], d["failures"], d["units"], d["workers"]) == (90, 2, 3, 2)
-    assert captured.err.count("candidefit: error: ") == 2 and captured.err.count("candidefit: warning: ") == 2
+    assert captured.err.count("candidefit: error: ") == 2 and captured.err.count("candidefit: warning: ") == 0
+    assert captured.err.count(str(muct_slice)) == 2  # each bad row once, naming the file
     rc = main(["batch", str(muct_slice), "-o", str(tmp_path / "o"), "--scheduler", scheduler, "--chunk-size", "10"])
     assert rc == 2
     err = capsys.readouterr().err
@@ -307,8 +327,9 @@ def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsy
 
 def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     """A table in chunks plus its skipped rows, a folder of photos, a landmark file with the
-    photo beside it, a missing file and an unknown extension (one warning line each, a failed
-    unit each); an input given twice is planned once; partition names are stable and unique."""
+    photo beside it, a missing file and an unknown extension (a failed unit each; its error is
+    the unit's, reported once by the failure rows, not also warned about); an input given twice
+    is planned once; partition names are stable and unique."""
     (tmp_path / "notes.txt").write_text("x")
     warned: list[str] = []
     inputs = [muct_slice, shared_dir / "images", shared_dir / "images" / "einstein.pts", tmp_path / "gone.jpg",
@@ -325,7 +346,9 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     assert units[9].image == str(shared_dir / "images" / "einstein.jpg")
     assert units[10].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
     assert "not a photo, video, landmark file" in units[11].message
-    assert len(warned) == 4 and warned[2:] == [units[10].message, units[11].message]
+    assert warned == []
+    assert units[10].planned_errors == (units[10].message,) and units[5].planned_errors == ()
+    assert units[4].planned_errors[0].startswith(f"{muct_slice}:47: ")
     assert len({u.key for u in units}) == len(units)
     assert units[0].key == f"input={input_slug(str(muct_slice))}/part-00000.parquet"
     slug = input_slug(str(muct_slice))

@@ -87,7 +87,12 @@ def _muct_units(source: str, config: BatchConfig, warn: Callable[[str], None]) -
 
     from candidefit.evaluation.muct_data import read_muct
 
-    data = read_muct(source, warn=warn)
+    notes: list[str] = []
+    data = read_muct(source, warn=notes.append)
+    skipped = {str(r) for r in data.skipped}  # reported by their error rows, not also warned about
+    for note in notes:
+        if note not in skipped:
+            warn(note)
     slug, n = input_slug(source), config.chunk_size
     out: list[WorkUnit] = []
     for c, k in enumerate(range(0, len(data.faces), n)):
@@ -211,8 +216,10 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
     inputs : iterable of str or Path
     config : BatchConfig
     warn : callable(str)
-        Receives one line per problem found while planning (a skipped table row, an input that
-        cannot be read; such an input becomes a :class:`FailedInput` unit).
+        Receives one line per problem found while planning that no error row records (e.g. a
+        MUCT ``ir`` row that is not the mirror of its ``i`` row). An input that cannot be read
+        becomes a :class:`FailedInput` unit and a skipped table row a :class:`SkippedRows` row
+        instead (:attr:`WorkUnit.planned_errors`), reported once by the run's failures.
 
     Returns
     -------
@@ -236,8 +243,7 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
         given.add(os.path.abspath(source))
         try:
             planned = _one_input(source, config, warn)
-        except InputError as exc:
-            warn(str(exc))
+        except InputError as exc:  # reported by the unit's error row (once), not warned about
             planned = [FailedInput(input_slug(source), source, 0, message=str(exc))]
         for u in planned:
             if u.key not in seen:

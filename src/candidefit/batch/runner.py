@@ -398,8 +398,9 @@ def _planned(inputs, config, warn) -> list:
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
     if not any(u.fits for u in units):
-        raise InputError(notes[0] if len(notes) == 1 else
-                         f"nothing to fit ({len(notes)} problems): " + "; ".join(notes))
+        problems = [e for u in units for e in u.planned_errors] + notes
+        raise InputError(problems[0] if len(problems) == 1 else
+                         f"nothing to fit ({len(problems)} problems): " + "; ".join(problems))
     for note in notes:
         warn(note)
     return units

@@ -149,6 +149,12 @@ class WorkUnit:
     def kind(self) -> str:
         return type(self).__name__
 
+    @property
+    def planned_errors(self) -> tuple[str, ...]:
+        """The errors found while planning that this unit's rows record (each one line naming the
+        file; reported once, by the run's failure rows, not also as a warning)."""
+        return ()
+
     def rows(self, state, config) -> list[dict[str, Any]]:
         """Fit the unit; one row per face (failures are rows with ``error``).
 
@@ -176,6 +182,10 @@ class FailedInput(WorkUnit):
 
     message: str = ""
 
+    @property
+    def planned_errors(self) -> tuple[str, ...]:
+        return (self.message,)
+
     def rows(self, state, config) -> list[dict[str, Any]]:
         return [face_row(state.model, self._base(0), error=self.message)]
 
@@ -193,9 +203,13 @@ class SkippedRows(WorkUnit):
     def n_items(self) -> int:
         return len(self.skipped)
 
+    @property
+    def planned_errors(self) -> tuple[str, ...]:
+        return tuple(f"{self.source}:{line}: {reason}" for line, _, reason in self.skipped)
+
     def rows(self, state, config) -> list[dict[str, Any]]:
-        return [face_row(state.model, self._base(k, item=name, line=line), error=f"{self.source}:{line}: {reason}")
-                for k, (line, name, reason) in enumerate(self.skipped)]
+        return [face_row(state.model, self._base(k, item=name, line=line), error=error)
+                for k, ((line, name, _), error) in enumerate(zip(self.skipped, self.planned_errors, strict=True))]
 
 
 @dataclass(frozen=True)
