@@ -203,3 +203,37 @@ def test_cli_bad_detect_scale_names_the_flag(tmp_path):
     res = CliRunner().invoke(app, [str(tmp_path / "clip.avi"), "--detect-scale", "2", "-o", str(tmp_path / "out")])
     assert isinstance(res.exception, InputError)
     assert cli_message(res.exception) == "--detect-scale must be 'auto' or a number in (0, 1], got '2'"
+
+
+def test_bench_video_detect_scale_is_passed_to_the_detector(tmp_path, monkeypatch, capsys):
+    """``bench --video FILE --detect-scale 0.5`` makes the detector with that scale (as track
+    does), before any frame is read; a bad value is one line naming the flag (exit 2), also for
+    a video that does not exist (checked first); without --video the flag is refused."""
+    pytest.importorskip("dlib")
+    from candidefit.cli.app import main
+    from candidefit.photo import pipeline
+
+    made: list[dict] = []
+
+    class Made(Exception):
+        pass
+
+    def spy(name, **kw):
+        made.append({"name": name, **kw})
+        raise Made
+
+    monkeypatch.setattr(pipeline, "make_detector", spy)
+    with pytest.raises(Made):
+        main(["bench", "--video", str(tmp_path / "none.mp4"), "--detector", "dlib", "--detect-scale", "0.5"])
+    assert made == [{"name": "dlib", "tracking": True, "detect_scale": "0.5"}]
+    monkeypatch.undo()
+
+    gone = str(tmp_path / "none.mp4")
+    for args, message in (
+            (["--video", gone, "--detector", "dlib", "--detect-scale", "2"],
+             "--detect-scale must be 'auto' or a number in (0, 1], got '2'"),
+            (["--video", gone, "--detector", "mediapipe", "--detect-scale", "0.5"], "--detect-scale is a setting"),
+            (["--detect-scale", "0.5"], "--detect-scale applies to the video benchmark only (give --video FILE)")):
+        rc = main(["bench", *args])
+        err = capsys.readouterr().err
+        assert rc == 2 and message in err and err.count("\n") == 1, err

@@ -157,6 +157,9 @@ def bench(
         None, "--video", help="Instead: frames/s per stage of 'track --no-video' on this video (--detector)."),
     detector_name: str = typer.Option("mediapipe", "--detector", help="With --video: mediapipe or dlib."),
     max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="With --video: stop after N frames."),
+    detect_scale: str = typer.Option(
+        "auto", "--detect-scale", help="With --video --detector dlib: scale of dlib's face scan, auto or a number "
+        "in (0, 1] (e.g. 1 or 0.5), as for track."),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -175,7 +178,9 @@ def bench(
     if video is not None:  # the video benchmark (cli/photo.py)
         from candidefit.cli.photo import bench_video
 
-        return bench_video(video, detector_name, max_frames, model, json_out)
+        return bench_video(video, detector_name, max_frames, model, json_out, detect_scale)
+    if detect_scale != "auto":
+        raise InputError("--detect-scale applies to the video benchmark only (give --video FILE)")
     from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
     from candidefit.fit.options import get_method
     from candidefit.model.lookup import load_model

@@ -763,13 +763,15 @@ def demo(
         raise typer.Exit(code)
 
 
-def bench_video(video: Path, detector_name: str, max_frames: int | None, model: Path | None, json_out: bool) -> None:
+def bench_video(video: Path, detector_name: str, max_frames: int | None, model: Path | None, json_out: bool,
+                detect_scale: str = "auto") -> None:
     """``candidefit bench --video FILE``: frames per second of ``track`` per stage
-    (:func:`candidefit.evaluation.bench.run_video_benchmark`), as a table or one JSON object."""
+    (:func:`candidefit.evaluation.bench.run_video_benchmark`, ``--detect-scale`` passed to the
+    detector), as a table or one JSON object."""
     from candidefit.evaluation.bench import run_video_benchmark
     from candidefit.model.lookup import load_model
 
-    out = run_video_benchmark(load_model(model), video, detector_name, max_frames)
+    out = run_video_benchmark(load_model(model), video, detector_name, max_frames, detect_scale=detect_scale)
     if json_out:
         _print_json(out)
         return
@@ -778,7 +780,8 @@ def bench_video(video: Path, detector_name: str, max_frames: int | None, model: 
 
     n = out["frames"]
     size = "x".join(str(v) for v in out["frame_size"] or ())
-    t = Table(title=_printable(f"track --detector {out['detector']} --no-video: {video} ({n} frames {size}, "
+    scale = "" if out["detect_scale"] == "auto" else f" --detect-scale {out['detect_scale']:g}"
+    t = Table(title=_printable(f"track --detector {out['detector']}{scale} --no-video: {video} ({n} frames {size}, "
                                f"face in {out['frames_with_face']})"))
     for col in ("stage", "ms/frame", "frames/s"):
         t.add_column(col, justify="left" if col == "stage" else "right")

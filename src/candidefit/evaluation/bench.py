@@ -367,7 +367,7 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
 
 
 def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe", max_frames: int | None = None,
-                        method: str = PROPOSED) -> dict:
+                        method: str = PROPOSED, detect_scale: str | float = "auto") -> dict:
     """Frames per second of ``track`` on a video, per stage: decode, landmarks (detector), fit, rest.
 
     Runs :func:`candidefit.photo.pipeline.track_video` exactly as ``candidefit track --detector
@@ -389,11 +389,15 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
         Stop after this many frames.
     method : str
         Fitting procedure.
+    detect_scale : str or float
+        The scale of dlib's face scan (``'auto'``, or a number in (0, 1]; the ``detect_scale``
+        of :func:`candidefit.photo.pipeline.make_detector`, which refuses another value than
+        ``'auto'`` for mediapipe).
 
     Returns
     -------
     dict
-        ``frames``, ``frames_with_face``, ``frame_size``, ``detector``, ``scheme``, ``method``,
+        ``frames``, ``frames_with_face``, ``frame_size``, ``detector``, ``detect_scale``, ``scheme``, ``method``,
         ``seconds`` and ``frames_per_second`` per stage (``decode``, ``detection``, ``landmarks``,
         ``fit``, ``rest``, ``total``), ``cpu_seconds``, ``cpu_frames_per_second``.
     """
@@ -402,6 +406,7 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
     from candidefit.photo.imaging import iter_video_frames
     from candidefit.photo.pipeline import detector_scheme, make_detector, track_video
 
+    det = make_detector(detector, tracking=True, detect_scale=detect_scale)  # a bad setting: before any frame
     frames = iter_video_frames(video)  # a missing or corrupt video: InputError before anything runs
     t0, n_decoded, first = time.perf_counter(), 0, None
     try:
@@ -413,7 +418,6 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
     finally:
         frames.close()
     decode = time.perf_counter() - t0
-    det = make_detector(detector, tracking=True)
     with tempfile.TemporaryDirectory() as tmp:
         c0, w0 = time.process_time(), time.perf_counter()
         res = track_video(video, det, tmp, model=model, method=method, write_video=False, max_frames=max_frames)
@@ -426,7 +430,8 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
     return {
         "video": str(video), "frames": n, "frames_with_face": res.n_found,
         "frame_size": None if first is None else [int(first.shape[1]), int(first.shape[0])],
-        "detector": detector, "scheme": detector_scheme(detector), "method": method,
+        "detector": detector, "detect_scale": getattr(det, "detect_scale", "auto"),
+        "scheme": detector_scheme(detector), "method": method,
         "seconds": stages,
         "frames_per_second": {k: (n / v if v > 0 else None) for k, v in stages.items()},
         "cpu_seconds": cpu, "cpu_frames_per_second": n / cpu if cpu > 0 else None,
