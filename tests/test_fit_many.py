@@ -172,3 +172,27 @@ def test_ctrl_c_during_fit_many_terminates_the_held_workers(model, faces):
     _wait_for_no_children()
     r = fitter.fit_many(lms[:2])  # usable again (this process)
     assert len(r) == 2 and all(np.isfinite(x.mse_px2) for x in r)
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, 2.0, True, "2", None])
+def test_jobs_is_checked_once_with_the_librarys_message(model, faces, bad):
+    """One check of ``jobs`` (util.workers.check_jobs): WorkerPool, Fitter.start_workers,
+    fit_many and EvaluationConfig refuse the same values with the same message, naming
+    ``jobs``, before any worker starts; a NumPy integer is a whole number."""
+    from candidefit.evaluation.protocol import EvaluationConfig
+    from candidefit.util.workers import check_jobs
+
+    scheme, lms = faces
+    message = f"jobs must be a whole number >= 1, got {bad!r}"
+    calls = [lambda: check_jobs(bad), lambda: WorkerPool(bad)]
+    fitter = Fitter(model, scheme)
+    calls += [lambda: fitter.start_workers(bad)]
+    if bad is not None:  # fit_many(jobs=None): the held workers or this process
+        calls += [lambda: fitter.fit_many(lms[:2], jobs=bad)]
+        calls += [lambda: EvaluationConfig(jobs=bad).validated()]
+    for call in calls:
+        with pytest.raises(InputError) as exc:
+            call()
+        assert str(exc.value) == message and exc.value.param == "jobs"
+    assert fitter._pool is None and _children() == set()
+    assert check_jobs(np.int64(2)) == 2 and type(check_jobs(np.int64(2))) is int

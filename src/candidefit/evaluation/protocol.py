@@ -76,7 +76,7 @@ from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.util.workers import map_in_workers, usable_cpus
+from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
 __all__ = [
     "VARIANTS",
@@ -232,8 +232,7 @@ class EvaluationConfig:
         for v in self.noise_sweep:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
-        if not (isinstance(self.jobs, (int, np.integer)) and self.jobs >= 1):
-            raise InputError(f"jobs must be a whole number >= 1, got {self.jobs!r}", param="jobs")
+        check_jobs(self.jobs)  # the one check of jobs (candidefit.util.workers)
         if not self.variants:
             raise InputError("variants: give at least one variant", param="variants")
         names = []

@@ -340,9 +340,9 @@ class Fitter:
         CandidefitError
             A worker died or did not start.
         """
-        from candidefit.util.workers import WorkerPool
+        from candidefit.util.workers import WorkerPool, check_jobs
 
-        jobs = _check_jobs(jobs)
+        jobs = check_jobs(jobs)
         self.close()
         _warm_up(self)
         self._pool = WorkerPool(jobs, state=self, warm_up=_warm_up, what="a fit_many")
@@ -391,10 +391,10 @@ class Fitter:
         CandidefitError
             A worker process died.
         """
-        from candidefit.util.workers import WorkerPool, chunk_size_for
+        from candidefit.util.workers import WorkerPool, check_jobs, chunk_size_for
 
         if jobs is not None:
-            jobs = _check_jobs(jobs)
+            jobs = check_jobs(jobs)
         if self._pool is not None and not self._pool.running:  # closed by its context or an error
             self._pool = None
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
@@ -700,13 +700,6 @@ class _Prepared:
 # ------------------------------------------------------------------------------------------
 # fit_many's workers
 # ------------------------------------------------------------------------------------------
-
-def _check_jobs(jobs) -> int:
-    """``jobs`` as an int, or InputError unless it is a whole number >= 1."""
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
-    return int(jobs)
-
 
 def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
     """The warm-up face of :meth:`Fitter.start_workers`: the model's mean face seen from the

@@ -27,7 +27,7 @@ from typing import Any
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkerPool", "map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
+__all__ = ["WorkerPool", "check_jobs", "map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
 
 
 def usable_cpus() -> int:
@@ -89,6 +89,31 @@ def _run_chunk(chunk: tuple[int, Callable, Sequence]) -> tuple[int, list]:
     start, fn, tasks = chunk
     state = _worker_state[0]
     return start, [fn(state, t) for t in tasks]
+
+
+def check_jobs(jobs: Any) -> int:
+    """``jobs`` (a number of worker processes) as an int: the one check of ``jobs`` (by
+    :class:`WorkerPool`, ``Fitter.fit_many`` / ``start_workers`` and ``evaluate``).
+
+    Parameters
+    ----------
+    jobs : int
+        A whole number >= 1 (a NumPy integer too; not a bool).
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    InputError
+        ``jobs must be a whole number >= 1, got ...`` (``param`` = ``jobs``).
+    """
+    import numbers
+
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) or jobs < 1:
+        raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
+    return int(jobs)
 
 
 def chunk_size_for(n_tasks: int, jobs: int, per_worker: int = 8, largest: int = 256) -> int:
@@ -197,8 +222,7 @@ class WorkerPool:
         import multiprocessing
         import warnings
 
-        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-            raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
+        jobs = check_jobs(jobs)
         self.what = what
         controller = None
         if multiprocessing.get_start_method() == "fork":  # inherited, not pickled
