@@ -8,9 +8,10 @@ and three groups: :attr:`FitResult.parameters` (:class:`FitParameters`: ``s``, `
 estimated, the subsets ``U_k``; addressable by unit name or short id, ``result.parameters["AUV11"]``),
 :attr:`FitResult.diagnostics` (:class:`FitDiagnostics`: errors, ``e_flip``, ``g(T̂)``, how the fit
 went, the settings) and :attr:`FitResult.mesh` (:class:`FitMesh`: ``v̂``, the feature points and
-their fitted model points). ``result.shape``, ``result.animation``, ``result.mse_px2``,
-``result.reprojection_rmse_px``, ``result.e_flip``, ``result.e_flipw`` and ``result.converged``
-are read-only shortcuts into the groups.
+their fitted model points); :attr:`FitResult.options` are the options it was fitted with.
+``result.shape``, ``result.animation``, ``result.mse_px2``, ``result.reprojection_rmse_px``,
+``result.e_flip``, ``result.e_flipw`` and ``result.converged`` are read-only shortcuts into the
+groups.
 
 What an output should check: :attr:`FitResult.finite` (False: NaN/inf somewhere, the result is
 not usable; a command should report the input as failed), :attr:`FitResult.has_pose` (False: no
@@ -643,7 +644,9 @@ class FitResult:
         """Reload a result from its JSON form: :meth:`to_dict`, or a ``NAME.json`` of ``candidefit fit``.
 
         The parameters, camera (:func:`~candidefit.geometry.cameras.camera_from_dict`),
-        diagnostics, feature points, head pose and warnings come from ``d``; the mesh ``v̂`` is
+        diagnostics, feature points, head pose, warnings and ``options``
+        (:meth:`FitOptions.from_dict <candidefit.fit.options.FitOptions.from_dict>`; None when
+        ``d`` has none, as files written before they were recorded) come from ``d``; the mesh ``v̂`` is
         rebuilt from ``model`` (Eq. 1, :meth:`~candidefit.model.candide.CandideModel.deform`). A
         ``model_fingerprint`` in ``d`` must be ``model``'s (files written before it was recorded
         have none and are accepted).
