@@ -30,15 +30,18 @@ class Child:
     err: Path
     started: float
     status: int | None = None
+    #: CPU seconds (user + system) the child used, once it has been waited for.
+    cpu_s: float | None = None
 
     def wait(self, timeout: float = 120.0) -> int:
         """Exit status (negative: killed by that signal); SIGKILLed after ``timeout`` s
-        (status :data:`TIMEOUT_EXIT`)."""
+        (status :data:`TIMEOUT_EXIT`). Sets :attr:`cpu_s`."""
         deadline = time.monotonic() + timeout
         while self.status is None:
-            pid, st = os.waitpid(self.pid, os.WNOHANG)
+            pid, st, usage = os.wait4(self.pid, os.WNOHANG)
             if pid:
                 self.status = os.waitstatus_to_exitcode(st)
+                self.cpu_s = usage.ru_utime + usage.ru_stime
                 break
             if time.monotonic() > deadline:
                 os.kill(self.pid, signal.SIGKILL)
@@ -47,6 +50,27 @@ class Child:
                 break
             time.sleep(0.005)
         return self.status
+
+    def cpu_seconds(self) -> float | None:
+        """CPU seconds the running child has used so far (from /proc, in clock ticks), or None
+        once it has exited."""
+        try:
+            fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            return None
+        if fields[0] == "Z":
+            return None
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def wait_for_cpu(self, seconds: float, timeout: float = 120.0) -> None:
+        """Return once the child has used ``seconds`` of CPU time, or has exited (or after
+        ``timeout`` s): a moment of its run that a loaded machine does not move, unlike a sleep."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            used = self.cpu_seconds()
+            if used is None or used >= seconds:
+                return
+            time.sleep(0.002)
 
     def send(self, sig: int) -> None:
         try:

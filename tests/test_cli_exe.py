@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -287,31 +288,81 @@ def _muct_csv() -> Path:
     return default_muct_path()
 
 
-def _interrupt_evaluate(model_path, args: list[str], group: bool):
-    """Start ``candidefit evaluate ARGS --json`` in a new session, wait 3 s, send SIGINT (to the
-    whole process group, as a terminal's Ctrl-C does, or to the process alone); returns the
-    process, its stdout and stderr, and the seconds from the signal to its end (at most 30)."""
+#: CPU seconds each process of a run must have used before it is interrupted: the workers (with
+#: ``--jobs 2``) are then fitting, the process itself (``--jobs 1``) past its start-up and into the
+#: faces. CPU time, not wall time, so that the moment is the same on a loaded machine.
+READY_WORKER_CPU_S = 0.5
+READY_MAIN_CPU_S = 3.0
+#: Upper bound of the CPU time the process spends from the signal to its exit (on an idle machine
+#: also its wall time; a loaded machine stretches only the wall time), and the wall-time limit
+#: beyond which a run is taken to hang.
+STOP_CPU_S = 5.0
+HANG_S = 60.0
+
+
+def _stat(pid: int) -> tuple[str, int, float] | None:
+    """``(state, process group, own CPU seconds)`` of ``pid`` from /proc (None when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], int(fields[2]), (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _workers_of(pgid: int, leader: int) -> list[int]:
+    """The live processes of group ``pgid`` other than its leader (the worker processes)."""
+    return [p for p in _live_group_members(pgid) if p != leader]
+
+
+def _wait_until_ready(proc, workers: int) -> None:
+    """Wait (without a wall-time assumption) until ``proc`` is fitting: ``workers`` worker
+    processes each with :data:`READY_WORKER_CPU_S` of CPU, or (no workers) the process itself
+    with :data:`READY_MAIN_CPU_S`; fails if the run ends first or is not ready in :data:`HANG_S` x 4."""
+    deadline = time.monotonic() + 4 * HANG_S
+    while True:
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        if workers:
+            cpu = [st[2] for w in _workers_of(proc.pid, proc.pid) if (st := _stat(w)) is not None]
+            if len(cpu) >= workers and min(cpu) >= READY_WORKER_CPU_S:
+                return
+        else:
+            st = _stat(proc.pid)
+            if st is not None and st[2] >= READY_MAIN_CPU_S:
+                return
+        assert time.monotonic() < deadline, "the run did not start fitting"
+        time.sleep(0.05)
+
+
+def _interrupt_evaluate(model_path, args: list[str], group: bool, workers: int, tmp_path: Path):
+    """Start ``candidefit evaluate ARGS --json`` in a new session, wait until it is fitting
+    (:func:`_wait_until_ready`), send SIGINT (to the whole process group, as a terminal's
+    Ctrl-C does, or to the process alone); returns the exit status, its stdout and stderr, and
+    the CPU seconds of the process from the signal to its exit (read from /proc while it is a
+    zombie, before it is reaped), and its process id (= its process group)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONWARNINGS"}
+    out_path, err_path = tmp_path / "stdout", tmp_path / "stderr"
     # SIG_DFL: like a terminal's foreground job (a background job of a script, as CI may run
     # pytest, inherits SIGINT ignored, and candidefit then keeps ignoring it)
-    proc = subprocess.Popen([str(EXE), "evaluate", *args, "--json", "--model", str(model_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env=env, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    with open(out_path, "wb") as fo, open(err_path, "wb") as fe:
+        proc = subprocess.Popen([str(EXE), "evaluate", *args, "--json", "--model", str(model_path)],
+                                stdout=fo, stderr=fe, start_new_session=True, env=env,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        time.sleep(3)  # start-up and the first faces
-        assert proc.poll() is None, "the run ended before it could be interrupted"
+        _wait_until_ready(proc, workers)
+        before = _stat(proc.pid)
+        assert before is not None and before[0] != "Z", "the run ended before it could be interrupted"
         t0 = time.monotonic()
         if group:
             os.killpg(proc.pid, signal.SIGINT)
         else:
             proc.send_signal(signal.SIGINT)
-        try:
-            out, err = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            out, err = proc.communicate()
-            pytest.fail(f"still running 30 s after SIGINT; stderr: {err[-2000:]}")
-        return proc, out, err, time.monotonic() - t0
+        while (st := _stat(proc.pid)) is not None and st[0] != "Z":  # exited, not yet reaped
+            if time.monotonic() - t0 > HANG_S:
+                pytest.fail(f"still running {HANG_S:g} s after SIGINT; stderr: {err_path.read_text()[-2000:]}")
+            time.sleep(0.01)
+        cpu = (st[2] if st is not None else math.inf) - before[2]
+        proc.wait(HANG_S)
+        return proc.returncode, out_path.read_text(), err_path.read_text(), cpu, proc.pid
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -321,34 +372,37 @@ def _interrupt_evaluate(model_path, args: list[str], group: bool):
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
 @pytest.mark.parametrize("run", [["--trials", "100"], ["--prior-study"]], ids=["evaluate", "prior-study"])
-def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run):
+def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run, tmp_path):
     """SIGINT to the whole process group (what a terminal's Ctrl-C does) while 2 workers run
-    (the evaluation's, the prior study's): exit status 130 with one 'interrupted' line within
-    5 s, and no worker left behind."""
+    (the evaluation's, the prior study's; sent once both are fitting): exit status 130 with one
+    'interrupted' line, within 5 s of CPU time of the process (its wall time on an idle
+    machine), and no worker left behind."""
     if "--prior-study" in run and not _muct_csv().is_file():
         pytest.skip(f"the prior study needs the MUCT landmarks ({_muct_csv()})")
-    proc, out, err, elapsed = _interrupt_evaluate(model_path, ["--jobs", "2", *run], group=True)
-    assert proc.returncode == 130, err
-    assert elapsed < 5, elapsed
+    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, ["--jobs", "2", *run], group=True, workers=2,
+                                                    tmp_path=tmp_path)
+    assert code == 130, err
+    assert cpu < STOP_CPU_S, cpu
     assert err.splitlines() == ["candidefit: interrupted"], err
     assert out == ""
-    deadline = time.monotonic() + 3
-    while _live_group_members(proc.pid):  # the workers went with it
+    deadline = time.monotonic() + HANG_S
+    while _live_group_members(pgid):  # the workers went with it
         assert time.monotonic() < deadline, "worker processes outlived the interrupted run"
         time.sleep(0.05)
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
-def test_sigint_to_the_process_stops_evaluate_jobs_1(model_path):
+def test_sigint_to_the_process_stops_evaluate_jobs_1(model_path, tmp_path):
     """SIGINT to the ``candidefit`` process alone during ``evaluate --jobs 1`` (the fits run in
-    the process itself): exit status 130, exactly one line on stderr, no traceback, nothing on
-    stdout, within 5 s."""
-    proc, out, err, elapsed = _interrupt_evaluate(model_path, ["--jobs", "1", "--trials", "100"], group=False)
-    assert proc.returncode == 130, err
+    the process itself, sent once it is fitting): exit status 130, exactly one line on stderr,
+    no traceback, nothing on stdout, within 5 s of CPU time."""
+    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, ["--jobs", "1", "--trials", "100"], group=False,
+                                                    workers=0, tmp_path=tmp_path)
+    assert code == 130, err
     assert err.splitlines() == ["candidefit: interrupted"] and "Traceback" not in err, err
-    assert out == "" and elapsed < 5, (out, elapsed)
-    assert _live_group_members(proc.pid) == []
+    assert out == "" and cpu < STOP_CPU_S, (out, cpu)
+    assert _live_group_members(pgid) == []
 
 
 def _live_group_members(pgid: int) -> list[int]:

@@ -101,7 +101,10 @@ def _check_interrupted_message(stderr: str, sig: int) -> None:
 
 def _kill_runs(args, out: Path, logdir: Path, sig: int, seed: int, check, after=None) -> list[int]:
     """One run to its end, then ``RUNS`` runs killed by ``sig`` at seeded random moments within
-    that run's duration, then one more run to its end.
+    that run's duration, then one more run to its end. The moments are in CPU time of the run
+    (the killed run is signalled once it has used a random fraction of the first run's CPU
+    time), so that a loaded machine, which stretches the wall time, does not move them past
+    the end of the runs.
 
     After every killed run ``check(status)`` judges the outputs, and (but for SIGKILL) no
     temporary file or file outside a set is left; ``after()`` is called after the first run and
@@ -112,12 +115,13 @@ def _kill_runs(args, out: Path, logdir: Path, sig: int, seed: int, check, after=
     assert base.status == 0, base.stderr
     if after is not None:
         after()
-    duration = time.monotonic() - base.started
+    cpu = base.cpu_s
+    assert cpu is not None and cpu > 0
     rng = random.Random(seed)
     statuses = []
     for _ in range(RUNS):  # 10 killed runs
         child = start_cli(args, logdir)
-        time.sleep(rng.uniform(0.0, duration))
+        child.wait_for_cpu(rng.uniform(0.0, cpu))
         child.send(sig)
         status = child.wait(120)
         assert status in _expected_status(sig), (status, child.stderr)

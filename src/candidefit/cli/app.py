@@ -315,11 +315,11 @@ def main(argv: list[str] | None = None) -> int:
         The arguments after the program name (default ``sys.argv[1:]``).
     """
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
-    _one_blas_thread()
     with warnings.catch_warnings(), _sigint_noted() as interrupted:
         if not sys.warnoptions:
             warnings.simplefilter("ignore")
         try:
+            _one_blas_thread()  # inside: a Ctrl-C while threadpoolctl reads /proc/self/maps is one line too
             return _run(argv, interrupted)
         except KeyboardInterrupt:  # outside Typer's own handling (which gives status 130)
             return _interrupted()
