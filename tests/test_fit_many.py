@@ -196,3 +196,22 @@ def test_jobs_is_checked_once_with_the_librarys_message(model, faces, bad):
         assert str(exc.value) == message and exc.value.param == "jobs"
     assert fitter._pool is None and _children() == set()
     assert check_jobs(np.int64(2)) == 2 and type(check_jobs(np.int64(2))) is int
+
+
+def _fails(state, task):
+    raise ValueError(f"task {task} fails")
+
+
+def test_a_terminated_pool_leaves_no_executor_thread():
+    """After an error (as after Ctrl-C) the workers are terminated and the executor's manager
+    thread has ended: none is left for concurrent.futures' exit hook to race with (CPython
+    3.11 wrote to its closed wake-up pipe: a 'Bad file descriptor' traceback after Ctrl-C)."""
+    import threading
+
+    pool = WorkerPool(1, what="a test")
+    with pytest.raises(ValueError, match="task 0 fails"):
+        pool.map(_fails, [0, 1])
+    assert not pool.running
+    assert [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"] == []
+    _wait_for_no_children()
+    assert _children() == set()

@@ -494,13 +494,21 @@ def _sigint_deferred():
 def _terminate_workers(ex: ProcessPoolExecutor) -> None:
     """Kill the running workers and cancel what is queued (``terminate_workers`` from Python
     3.14; before it, through the executor's table of worker processes)."""
+    import threading
+
     terminate = getattr(ex, "terminate_workers", None)
     if terminate is not None:
         terminate()
-        return
-    procs = list((getattr(ex, "_processes", None) or {}).values())
-    for proc in procs:
-        proc.terminate()
-    ex.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.join(timeout=2)
+    else:
+        procs = list((getattr(ex, "_processes", None) or {}).values())
+        for proc in procs:
+            proc.terminate()
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.join(timeout=2)
+    # The executor's manager thread closes its wake-up pipe as it ends; at interpreter exit
+    # concurrent.futures writes to that pipe unlocked (CPython 3.11), and a close in between is
+    # an "Exception ignored ... Bad file descriptor" traceback after Ctrl-C: wait for it here.
+    manager = getattr(ex, "_executor_manager_thread", None)
+    if manager is not None and manager is not threading.current_thread():
+        manager.join(timeout=5)
