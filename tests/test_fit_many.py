@@ -208,10 +208,14 @@ def test_a_terminated_pool_leaves_no_executor_thread():
     3.11 wrote to its closed wake-up pipe: a 'Bad file descriptor' traceback after Ctrl-C)."""
     import threading
 
+    def managers() -> set:
+        return {t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"}
+
+    before, children = managers(), _children()  # (another test's held workers may still run)
     pool = WorkerPool(1, what="a test")
+    ours = managers() - before
     with pytest.raises(ValueError, match="task 0 fails"):
         pool.map(_fails, [0, 1])
     assert not pool.running
-    assert [t for t in threading.enumerate() if type(t).__name__ == "_ExecutorManagerThread"] == []
-    _wait_for_no_children()
-    assert _children() == set()
+    assert len(ours) == 1 and not any(t.is_alive() for t in ours) and managers() <= before
+    assert not set(pool.pids) & _children() and _children() <= children

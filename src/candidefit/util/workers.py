@@ -496,6 +496,11 @@ def _terminate_workers(ex: ProcessPoolExecutor) -> None:
     3.14; before it, through the executor's table of worker processes)."""
     import threading
 
+    # The executor's manager thread closes its wake-up pipe as it ends; at interpreter exit
+    # concurrent.futures writes to that pipe unlocked (CPython 3.11), and a close in between is
+    # an "Exception ignored ... Bad file descriptor" traceback after Ctrl-C: wait for it below
+    # (taken now: shutdown() forgets it).
+    manager = getattr(ex, "_executor_manager_thread", None)
     terminate = getattr(ex, "terminate_workers", None)
     if terminate is not None:
         terminate()
@@ -506,9 +511,5 @@ def _terminate_workers(ex: ProcessPoolExecutor) -> None:
         ex.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.join(timeout=2)
-    # The executor's manager thread closes its wake-up pipe as it ends; at interpreter exit
-    # concurrent.futures writes to that pipe unlocked (CPython 3.11), and a close in between is
-    # an "Exception ignored ... Bad file descriptor" traceback after Ctrl-C: wait for it here.
-    manager = getattr(ex, "_executor_manager_thread", None)
     if manager is not None and manager is not threading.current_thread():
         manager.join(timeout=5)
