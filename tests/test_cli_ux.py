@@ -348,13 +348,17 @@ def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, 
     import subprocess
     import sys
 
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"),  # the model: found whatever the install
+           "CANDIDEFIT_MODEL": str(shared_dir / "candide3" / "candide3.wfm")}
     (tmp_path / "numba").mkdir()
-    cold = subprocess.run([sys.executable, "-m", "candidefit", "fit", tmp_path / "missing.jpg", "-o", tmp_path],
+    # a missing landmark file: no detector needed (the core install has no dlib), no fit run
+    cold = subprocess.run([sys.executable, "-m", "candidefit", "fit", "--landmarks", tmp_path / "missing.pts",
+                           "--image-size", "817", "1024", "-o", tmp_path],
                           env=env, capture_output=True, text=True, timeout=120)
     assert cold.returncode == 2 and cold.stderr.splitlines()[0] == (
         "candidefit: compiling the fitting kernels into numba's cache (once, ~10-30 s)...")
-    base = ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image-size", 817, 1024, "--json"]
+    base = ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image-size", 817, 1024, "--json",
+            "--model", shared_dir / "candide3" / "candide3.wfm"]
     _run(capsys, base)  # compiled (and cached) by now in this process's cache
     code, _, err = _run(capsys, base)
     assert code == 0 and "compiling" not in err
