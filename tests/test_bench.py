@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 import types
@@ -109,6 +110,8 @@ def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
     assert out["eos_ratio"] == pytest.approx(out["eos_ms_median"] / out["proposed_ms_median"])
     assert out["eos_no_contour_ratio"] == pytest.approx(out["eos_no_contour_ms_median"] / fixed["cpu_ms_median"])
     assert len(out["load_average"]) == 3
+    if hasattr(os, "sched_getaffinity"):  # the single fits ran pinned to one CPU, restored afterwards
+        assert out["pinned_cpu"] in os.sched_getaffinity(0)
     monkeypatch.setitem(sys.modules, "eos", None)
     out = run_benchmark(model, n=1, methods=["A6-WP"], eos_dir=eos_dir, jobs=())
     assert out["eos_ms_median"] is None and out["eos_no_contour_ms_median"] is None
@@ -130,3 +133,16 @@ def test_eos_itself_on_three_faces(model, shared_dir):
     assert out["eos_faces"] == 3
     assert out["eos_ms_median"] > out["eos_no_contour_ms_median"]
     assert out["eos_ratio"] == pytest.approx(out["eos_ms_median"] / out["proposed_ms_median"])
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs os.sched_setaffinity (Linux)")
+def test_one_cpu_pins_to_one_cpu_of_the_allowed_ones_and_restores_them():
+    from candidefit.evaluation.bench import one_cpu
+
+    before = os.sched_getaffinity(0)
+    with one_cpu() as cpu:
+        assert cpu in before and os.sched_getaffinity(0) == {cpu}
+    assert os.sched_getaffinity(0) == before
+    with pytest.raises(RuntimeError), one_cpu():
+        raise RuntimeError
+    assert os.sched_getaffinity(0) == before

@@ -19,6 +19,8 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +32,7 @@ from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import worker_cpu_seconds
 
-__all__ = ["benchmark_faces", "fit_many_throughput", "median_p90", "run_benchmark", "run_eos_benchmark",
+__all__ = ["benchmark_faces", "fit_many_throughput", "median_p90", "one_cpu", "run_benchmark", "run_eos_benchmark",
            "run_eos_on_faces", "run_video_benchmark"]
 
 PROPOSED = "DLT-S-lambda"
@@ -154,6 +156,41 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
             "mse_px2_mean": float(np.mean(mses)), "e_flip_mean": float(np.mean(flips))}
 
 
+@contextmanager
+def one_cpu() -> Iterator[int | None]:
+    """Pin this process to the CPU it runs on for the timed single fits (as pyperf pins its
+    benchmarks): a fit moved between the cores mid-run pays cache misses that made the same fits
+    measure 0.8 or 1.1-1.4 ms CPU from one process to the next; the affinity is restored on exit
+    (before ``fit_many``'s workers are forked, which inherit it).
+
+    Yields
+    ------
+    int or None
+        The CPU pinned to, None where the platform cannot pin (nothing changed).
+    """
+    if not (hasattr(os, "sched_getaffinity") and hasattr(os, "sched_setaffinity")):
+        yield None
+        return
+    before = os.sched_getaffinity(0)
+    cpu = None
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:  # field 39: the CPU it last ran on
+            cpu = int(fh.read().rsplit(")", 1)[1].split()[36])
+    except (OSError, ValueError, IndexError):
+        cpu = min(before)
+    if cpu not in before:
+        cpu = min(before)
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError:
+        yield None
+        return
+    try:
+        yield cpu
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
                   progress=None, eos_dir: Path | None = None, jobs=(1, 2),
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
@@ -182,7 +219,8 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     -------
     dict
         ``faces``, ``seed``, ``landmarks``, ``threads``, ``repeat``, ``load_average`` (1, 5, 15 min, at
-        the start); ``methods`` (name → ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median",
+        the start); ``pinned_cpu`` (the CPU the single fits and eos ran pinned to: :func:`one_cpu`;
+        None: not pinned); ``methods`` (name → ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median",
         "wall_ms_p90", "ms_median", "ms_p90", "mse_px2_mean", "e_flip_mean"}``, where
         ``ms_median``/``ms_p90`` repeat the CPU figures for compatibility); ``proposed_ms_median``
         (CPU, DLT-S-lambda), ``proposed_wall_ms_median`` (wall, DLT-S-lambda), ``reference_ms_median``
@@ -200,7 +238,8 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     methods = list(methods or METHODS)
     out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "repeat": repeat,
                  "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None, "methods": {}}
-    with threadpool_limits(limits=1):
+    with threadpool_limits(limits=1), one_cpu() as cpu:
+        out["pinned_cpu"] = cpu
         for name in methods:
             out["methods"][name] = _timed_fits(Fitter(model, scheme, method=name), faces, repeat)
             if progress is not None:
@@ -219,7 +258,8 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     out["fit_many_startup_s"] = many["startup_s"] if many else {}
     out["fit_many_cpu_ms_per_face"] = many["cpu_ms_per_face"] if many else {}
     out["fit_many_faces"] = many["faces"] if many else 0
-    eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
+    with one_cpu():  # eos timed as the fits are
+        eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
     for key in _EOS_KEYS:
         out[key] = eos[key] if eos else None
     out["eos_faces"] = eos["faces"] if eos else 0
@@ -351,7 +391,7 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     eos, morph, mapper, edges, contour, model_contour = setup
     t_eos, t_ours = [], []
     fitter = Fitter(model, get_scheme("ibug68", model))
-    with threadpool_limits(limits=1):
+    with threadpool_limits(limits=1), one_cpu():
         for f in faces:
             lms = _eos_landmarks(eos, f)
             w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
