@@ -312,7 +312,8 @@ def test_a_failed_command_leaves_no_output_folder(small_photo, tmp_path, capsys)
     out = tmp_path / "new" / "out"
     for args in (["fit", tmp_path / "missing.jpg"], ["fit", small_photo, "--max-pixels", 1000],
                  ["track", tmp_path / "missing.mp4", "--no-progress"],
-                 ["track", tmp_path / "notvideo.mp4", "--no-progress"]):
+                 ["track", tmp_path / "notvideo.mp4", "--no-progress"],
+                 ["evaluate", "--data", "real", "--images", tmp_path]):  # no annotated photo there
         code, _, err = _run(capsys, [*args, "-o", out])
         assert code == 2 and len(_errors(err)) == 1, err
         assert sorted(p.name for p in tmp_path.iterdir()) == ["notvideo.mp4"], args

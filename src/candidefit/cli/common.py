@@ -16,6 +16,7 @@ import typer
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
            "stderr_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
+           "output_kept_only_if_written",
            "note_cold_kernels"]
 
 #: Written in a help text, replaced by the landmark scheme names of the registry
@@ -127,6 +128,20 @@ def output_folder(path: str | Path | None) -> Iterator[None]:
                 p.rmdir()
             except OSError:
                 break
+
+
+def output_kept_only_if_written(command):
+    """Decorator of a command with an ``output`` (``-o``) folder: a folder the command created
+    stays only if something was written into it (:func:`output_folder`; a run that fails writes
+    nothing and leaves no empty folder)."""
+    import functools
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        with output_folder(kwargs.get("output")):
+            return command(*args, **kwargs)
+
+    return run
 
 
 class ProgressBar:

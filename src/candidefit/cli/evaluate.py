@@ -23,7 +23,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import ProgressBar, note_cold_kernels, warning_line
+from candidefit.cli.common import ProgressBar, note_cold_kernels, output_kept_only_if_written, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
@@ -101,6 +101,7 @@ def _check_output(output: Path) -> None:
     check_output_dir(output)
 
 
+@output_kept_only_if_written
 def evaluate(
     data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth), real (photos: .pts "
                              "annotations and dlib-detected faces) or muct (the paper's data set)."),

@@ -39,7 +39,7 @@ from candidefit.cli.common import (
     cli_message,
     error_line,
     note_cold_kernels,
-    output_folder,
+    output_kept_only_if_written,
     stderr_line,
     warning_line,
 )
@@ -195,20 +195,6 @@ def _interruptible(tail: str = "the input in progress was not written"):
     return wrap
 
 
-def _output_kept_only_if_written(command):
-    """Decorator: a ``-o`` folder the command created stays only if something was written into it
-    (:func:`candidefit.cli.common.output_folder`; a run that fails writes nothing and leaves no
-    empty folder)."""
-    import functools
-
-    @functools.wraps(command)
-    def run(*args, **kwargs):
-        with output_folder(kwargs.get("output")):
-            return command(*args, **kwargs)
-
-    return run
-
-
 GltfOpt = typer.Option(
     False, "--gltf",
     help="Also write NAME_face{k}.morph.glb per face: the units as morph targets, the head pose as node transform.",
@@ -343,7 +329,7 @@ def _face_line(k: int, face) -> str:
 
 
 @_interruptible()
-@_output_kept_only_if_written
+@output_kept_only_if_written
 def fit(
     images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
     output: Path | None = typer.Option(
@@ -484,7 +470,7 @@ def _frame_bar() -> ProgressBar:
 
 
 @_interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
-@_output_kept_only_if_written
+@output_kept_only_if_written
 def track(
     videos: list[Path] | None = typer.Argument(None, help="Video files (mp4, avi, mov, mkv...).",
                                                show_default=False),
@@ -676,7 +662,7 @@ def find_demo_images() -> Path:
 
 
 @_interruptible()
-@_output_kept_only_if_written
+@output_kept_only_if_written
 def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
     images_dir: Path | None = typer.Option(
