@@ -177,8 +177,9 @@ def test_ctrl_c_during_fit_many_terminates_the_held_workers(model, faces):
 @pytest.mark.parametrize("bad", [0, -2, 1.5, 2.0, True, "2", None])
 def test_jobs_is_checked_once_with_the_librarys_message(model, faces, bad):
     """One check of ``jobs`` (util.workers.check_jobs): WorkerPool, Fitter.start_workers,
-    fit_many and EvaluationConfig refuse the same values with the same message, naming
+    fit_many, EvaluationConfig and the prior study refuse the same values with the same message, naming
     ``jobs``, before any worker starts; a NumPy integer is a whole number."""
+    from candidefit.evaluation.prior_study import run_prior_study
     from candidefit.evaluation.protocol import EvaluationConfig
     from candidefit.util.workers import check_jobs
 
@@ -190,6 +191,7 @@ def test_jobs_is_checked_once_with_the_librarys_message(model, faces, bad):
     if bad is not None:  # fit_many(jobs=None): the held workers or this process
         calls += [lambda: fitter.fit_many(lms[:2], jobs=bad)]
         calls += [lambda: EvaluationConfig(jobs=bad).validated()]
+        calls += [lambda: run_prior_study(model, configs=[], jobs=bad)]  # before any face is read
     for call in calls:
         with pytest.raises(InputError) as exc:
             call()

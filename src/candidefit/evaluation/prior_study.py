@@ -58,7 +58,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.atomic import atomic_write_text
 from candidefit.util.jsonable import to_jsonable
-from candidefit.util.workers import map_in_workers
+from candidefit.util.workers import check_jobs, map_in_workers
 
 __all__ = [
     "StudyConfig",
@@ -292,8 +292,9 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
         ``rows`` (one per configuration, in order, with the measures of the module docstring),
         ``frontal_below_a6_wp`` added per row, the set sizes and the settings.
     """
-    if subject_step < 1 or trials < 1 or jobs < 1:
-        raise InputError("subject_step, trials and jobs must be at least 1")
+    jobs = check_jobs(jobs)
+    if subject_step < 1 or trials < 1:
+        raise InputError("subject_step and trials must be at least 1")
     model = model if model is not None else load_model()
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()
