@@ -376,7 +376,7 @@ class _PlainHelpParams:
     """The parameters of a command or group with plain metavars and the scheme names (:func:`_plain_help`)."""
 
     def get_params(self, ctx):  # noqa: D102 - Click's API
-        params = super().get_params(ctx)
+        params = super().get_params(ctx)  # type: ignore[misc]
         for p in params:
             _plain_help(p, ctx)
         return params

@@ -144,8 +144,8 @@ def shared_options(**only: tuple[str, ...]):
             hints = get_type_hints(cls, include_extras=True)
             names = only.get(p.name, tuple(f.name for f in fields(cls)))
             groups[p.name] = (cls, names)
-            params += [inspect.Parameter(n, p.kind, default=cls.__dataclass_fields__[n].default, annotation=hints[n])
-                       for n in names]
+            defaults = {f.name: f.default for f in fields(cls)}
+            params += [inspect.Parameter(n, p.kind, default=defaults[n], annotation=hints[n]) for n in names]
 
         @functools.wraps(command)
         def run(*args, **kwargs):
@@ -153,7 +153,8 @@ def shared_options(**only: tuple[str, ...]):
                 kwargs[name] = cls(**{n: kwargs.pop(n) for n in names})
             return command(*args, **kwargs)
 
-        run.__signature__ = signature.replace(parameters=params)  # what Typer reads (inspect.signature)
+        # what Typer reads (inspect.signature)
+        run.__signature__ = signature.replace(parameters=params)  # type: ignore[attr-defined]
         return run
 
     return decorate

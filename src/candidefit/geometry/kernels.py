@@ -62,7 +62,7 @@ def interruptible(kernel):
                 raise interruption from None
             raise
 
-    call.kernel = kernel
+    call.kernel = kernel  # type: ignore[attr-defined]
     return call
 
 

@@ -172,7 +172,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
         material = trimesh.visual.material.PBRMaterial(name="face", baseColorFactor=MATERIAL_COLOR,
                                                        doubleSided=True)
         mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
-    mesh.vertex_normals = _unit_normals(mesh)
+    mesh.vertex_normals = _unit_normals(mesh)  # type: ignore[method-assign]  # trimesh: a settable property
     return mesh
 
 

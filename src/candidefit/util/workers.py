@@ -492,7 +492,7 @@ def _signals_deferred_while_forking():
         for s, handler in previous.items():
             signal.signal(s, handler)
         if received:  # deliver it now, as the handler in place before would have
-            handler = previous[received[0]]
+            handler = previous[signal.Signals(received[0])]
             if callable(handler):  # called, not re-raised: one signal, one call (signals_raise's watchdog)
                 handler(received[0], None)
             else:
