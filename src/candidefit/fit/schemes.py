@@ -900,6 +900,12 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
     ------
     InputError
         Unknown name (and no such file), or a malformed CSV file (naming the file and line).
+
+    Examples
+    --------
+    >>> scheme = get_scheme("ibug68")
+    >>> scheme.n_points, scheme.n_pairs, scheme.without_contour().n_pairs
+    (68, 50, 41)
     """
     scheme = _scheme_by_name(name_or_path, model)
     if model is not None:

@@ -244,6 +244,12 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
         Naming the file and line, for: unknown extension, unreadable/empty/binary file, missing
         brace, n_points mismatch, wrong column count, non-number, NaN or infinity, invalid JSON,
         or a point count different from ``n_points``.
+
+    Examples
+    --------
+    >>> f = read_landmarks("../shared/images/image_0010.pts")
+    >>> f.shape, f.dtype
+    ((68, 2), dtype('float64'))
     """
     path = Path(path)
     ext = path.suffix.lower()

@@ -101,6 +101,12 @@ def load_model(path: str | Path | None = None) -> CandideModel:
     ------
     InputError
         No model found, or the file is not a valid ``.wfm`` (naming the file and line).
+
+    Examples
+    --------
+    >>> model = load_model()
+    >>> model.vertices.shape, model.triangles.shape
+    ((113, 3), (184, 3))
     """
     return read_wfm(find_model(path).resolve())
 
