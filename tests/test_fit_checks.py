@@ -414,10 +414,10 @@ def test_bad_initial_fixed_shape_image_size_model(model, f10):
     ("principal_point", (1.0,), "principal_point"),
     ("max_iterations", 0, "max_iterations"),
     ("max_iterations", 2.5, "max_iterations"),
-    ("sweeps", 10**9, "sweeps"),
     ("tol", -1.0, "tol"),
     ("scale_invariant", "yes", "scale_invariant"),
-    ("correlation", "partial", "correlation"),
+    ("sweeps", 2, "unknown fit option 'sweeps'"),
+    ("prior", "smooth", "prior must be one of"),
     ("foo", 1, "unknown fit option 'foo'"),
 ])
 def test_bad_options_name_the_parameter(model, f10, option, value, match):

@@ -42,14 +42,10 @@ OPTIONS = {
     "focal_length": (st.one_of(st.none(), st.floats(1.0, 1e7)), st.sampled_from(BAD_NUMBERS + [0.0])),
     "max_iterations": (st.integers(1, 4), st.sampled_from([0, -3, 2.5, "5"])),
     "tol": (st.floats(0.0, 0.5), st.sampled_from(BAD_NUMBERS + [2.0])),
-    "sweeps": (st.integers(1, 2), st.sampled_from([0, 10**9])),
-    "camera_in_blocks": (st.booleans(), st.sampled_from(["no", None])),
+    "scale_invariant": (st.booleans(), st.sampled_from(["no", None])),
     "prior": (st.sampled_from(sorted(PRIORS)), st.sampled_from(["smooth", 1])),
-    "prior_angle": (st.one_of(st.none(), st.floats(1.0, 90.0)), st.sampled_from(BAD_NUMBERS + [0.0, 120.0])),
-    "lambda_floor": (st.one_of(st.none(), st.floats(0.0, 10.0)), st.sampled_from(BAD_NUMBERS)),
-    "lambda_s": (st.floats(0.0, 1e4), st.sampled_from(BAD_NUMBERS + [-1.0])),
-    "shape_ridge": (st.sampled_from(["uniform", "observability", (0.5,) * 14, [2.0] * 14]),
-                    st.sampled_from(["steep", None, 1.0, (1.0,) * 13, [-1.0] * 14, [float("nan")] * 14])),
+    "principal_point": (st.one_of(st.none(), st.tuples(st.floats(0, 640), st.floats(0, 480))),
+                        st.sampled_from([(1.0,), "xy", (float("nan"), 1.0), 0])),
     "unknown_option": (st.nothing(), st.just(1)),
 }
 BAD_SIZES = [(0, 10), (np.nan, 5), "big", (640,), (1.5, 2.0)]

@@ -340,7 +340,7 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
     scheme = get_scheme("ibug68", model)
     # the paper's prior (Eq. 9, λ_t = 10, no shape ridge): the default before the shape ridge
     r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE,
-                      prior="normals", lambda_t=10.0, lambda_s=0.0)
+                      prior="normals", lambda_t=10.0)
     assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.e_flip == 0
     assert np.allclose(r.shape, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
     assert np.allclose(r.animation, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
@@ -495,7 +495,7 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
     # bad options are refused when the Fitter is made, naming the option, never a flag
     for bad, param in (({"lambda_c": 1.5}, "lambda_c"), ({"method": 3}, "method"),
                        ({"camera": "linear"}, "camera"), ({"contour": "sliding"}, "contour"),
-                       ({"correlation": "partial"}, "correlation"), ({"sweeps": 0}, "sweeps")):
+                       ({"tol": 1.0}, "tol"), ({"camera_in_blocks": False}, "camera_in_blocks")):
         with pytest.raises(InputError) as exc:
             Fitter(model, scheme, **bad)
         assert exc.value.param == param and "--" not in str(exc.value)
@@ -566,22 +566,6 @@ def test_methods_choose_their_procedure_and_camera(model, face):
     with pytest.raises(InputError, match="camera does not apply") as exc:
         fit_landmarks(f, scheme, model, method="A", camera="projective")
     assert exc.value.param == "camera"
-
-
-@pytest.mark.parametrize("camera", [None, "pinhole", "weak"])
-def test_camera_in_blocks_false_converges_fold_free_close_to_the_default(model, face, camera):
-    """The paper's alternation (the camera only in its own step) reaches the same kind of fit
-    as the default (the camera refined inside every subset step); measured on this face:
-    1.028/1.016/1.043 px by default, 1.062/1.050/1.067 px without (within 4 %)."""
-    s, a, v, cam = face
-    scheme = get_scheme("ibug68", model)
-    f = _landmarks(scheme, cam, v, noise=0.5)
-    default = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera)
-    paper = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera, camera_in_blocks=False)
-    assert paper.converged and paper.e_flip == 0 and default.e_flip == 0
-    assert abs(paper.reprojection_rmse_px - default.reprojection_rmse_px) < 0.1 * default.reprojection_rmse_px
-    assert _vertex_rms(model, paper, v) < 2.0 * _vertex_rms(model, default, v) + 0.01
-    assert not np.array_equal(paper.animation, default.animation)  # the option reaches the solver
 
 
 def test_jaw_outline_is_model_data(model):

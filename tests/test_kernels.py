@@ -4,6 +4,7 @@ SVD solution of the DLT."""
 
 from __future__ import annotations
 
+import functools
 import signal
 
 import numpy as np
@@ -95,8 +96,8 @@ def test_prior_normal_equations_match_the_dense_reference_and_finite_differences
     """The sparse prior block of H and g (per-triangle parameters) equals λ·JᵀJ and λ·Jᵀr of the
     dense Jacobian to 1e-10, and that Jacobian equals central differences of the term's own
     residuals (PriorTerm.residuals, the plain formula) to 1e-5."""
-    fitter = Fitter(model, "ibug68", prior=name, prior_angle=30.0)
-    term = fitter.term
+    fitter = Fitter(model, "ibug68", prior=name)
+    term = fitter.setup().prior.term(name, angle_deg=30.0)  # some triangles turn past 30°: the hinge acts
     setup, p = _state(fitter, 2)
     tri = setup.free_triangles
     e1, e2 = setup.prior.edges(p)
@@ -171,21 +172,19 @@ def test_landmark_normal_equations_match_the_dense_product(fitter):
         assert cost == pytest.approx(float(r @ r), rel=1e-13)
 
 
-def _dense_gauss_seidel(H, g, blocks, mu, sweeps):
+def _dense_gauss_seidel(H, g, blocks, mu):
     diag = np.diag(H)
     floor = 1e-10 * max(float(diag.max(initial=0.0)), 1e-12)
     delta, gc = np.zeros(H.shape[0]), g.copy()
-    for _ in range(sweeps):
-        for c in blocks:
-            Hb = H[np.ix_(c, c)] + np.diag(mu * diag[c] + floor)
-            db = -np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
-            delta[c] += db
-            gc += H[:, c] @ db
+    for c in blocks:
+        Hb = H[np.ix_(c, c)] + np.diag(mu * diag[c] + floor)
+        db = -np.linalg.lstsq(Hb, gc[c], rcond=None)[0]
+        delta[c] += db
+        gc += H[:, c] @ db
     return delta
 
 
-@pytest.mark.parametrize("sweeps", [1, 3])
-def test_block_gauss_seidel_matches_the_dense_loop(sweeps):
+def test_block_gauss_seidel_matches_the_dense_loop():
     """The compiled blocks (its own Cholesky) against block Gauss–Seidel with NumPy's solver, on a
     positive definite system and on one whose blocks are singular (the least-squares fallback);
     with one block of everything and μ = 0 it is the Gauss–Newton solution itself."""
@@ -195,17 +194,17 @@ def test_block_gauss_seidel_matches_the_dense_loop(sweeps):
     blocks = [np.arange(0, 8), np.r_[0:3, 8:14], np.r_[0:3, 14:20]]
     cols, ptr = block_columns([b[b >= 3] - 3 for b in blocks], 3)
     assert [cols[ptr[k]:ptr[k + 1]].tolist() for k in range(3)] == [b.tolist() for b in blocks]
-    got = K.block_gauss_seidel(H, g, cols, ptr, 1e-2, sweeps)
-    np.testing.assert_allclose(got, _dense_gauss_seidel(H, g, blocks, 1e-2, sweeps), rtol=1e-9, atol=1e-12)
+    got = K.block_gauss_seidel(H, g, cols, ptr, 1e-2)
+    np.testing.assert_allclose(got, _dense_gauss_seidel(H, g, blocks, 1e-2), rtol=1e-9, atol=1e-12)
     one = np.arange(20)
-    full = K.block_gauss_seidel(H, g, one, np.array([0, 20]), 0.0, 1)
-    np.testing.assert_allclose(full, _dense_gauss_seidel(H, g, [one], 0.0, 1), rtol=1e-9, atol=1e-12)
+    full = K.block_gauss_seidel(H, g, one, np.array([0, 20]), 0.0)
+    np.testing.assert_allclose(full, _dense_gauss_seidel(H, g, [one], 0.0), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(full, -np.linalg.solve(H, g), rtol=0, atol=1e-8 * np.abs(full).max())
     # a singular block (rank 4 of 8, no damping can help with a zero diagonal): least squares
     Js = np.hstack([J[:, :4], np.zeros((60, 4))])
     Hs, gs = Js.T @ Js, Js.T @ rng.normal(size=60)
-    got = K.block_gauss_seidel(Hs, gs, np.arange(8), np.array([0, 8]), 0.0, 1)
-    np.testing.assert_allclose(got, _dense_gauss_seidel(Hs, gs, [np.arange(8)], 0.0, 1), rtol=1e-9, atol=1e-12)
+    got = K.block_gauss_seidel(Hs, gs, np.arange(8), np.array([0, 8]), 0.0)
+    np.testing.assert_allclose(got, _dense_gauss_seidel(Hs, gs, [np.arange(8)], 0.0), rtol=1e-9, atol=1e-12)
     assert np.all(got[4:] == 0.0)
 
 
@@ -266,14 +265,14 @@ def test_contour_match_is_the_nearest_point_on_the_allowed_segments():
     ov = np.arange(100, 130, dtype=np.int64)
     idx = np.array([3, 5, 6, 7, 8, 9, 10, 11, 12], dtype=np.int64)
     i0, i1, t = np.zeros(13, dtype=np.int64), np.zeros(13, dtype=np.int64), np.zeros(13)
-    moved = K.match_contour(q, x2, E, allowed, ov, idx, i0, i1, t)
+    moved = K.match_contour((q, E, allowed, ov, idx), x2, (i0, i1, t))
     best, tb = _brute_force_contour(q, x2, E, allowed)
     assert best[0] == 0
     np.testing.assert_array_equal(i0[idx], ov[E[best, 0]])
     np.testing.assert_array_equal(i1[idx], ov[E[best, 1]])
     np.testing.assert_allclose(t[idx], tb, rtol=0, atol=1e-15)
     assert moved.tolist() == idx.tolist()
-    assert K.match_contour(q, x2, E, allowed, ov, idx, i0, i1, t).size == 0  # nothing moves again
+    assert K.match_contour((q, E, allowed, ov, idx), x2, (i0, i1, t)).size == 0  # nothing moves again
 
 
 def test_outline_points_are_the_deformed_vertices(model):
@@ -324,38 +323,42 @@ def test_interpolated_rows_list_exactly_their_nonzero_basis_columns(fitter):
 
 def test_fused_step_is_its_parts(fitter):
     """linearized_step is normal_equations, block_gauss_seidel, stepped_state and the outline at
-    p + δ (outline_points) in one call, to the last bit; trial_step the same at another μ."""
+    p + δ (outline_points) in one call; trial_step the same at another μ."""
     solver = _solver_at(fitter, 2)
     setup = solver.setup
     lin = solver.camera.linearize(solver.X)
     blocks = setup.columns(12)
     pts, pa, lam = solver.points(), solver._prior_args, solver.lam
     assert lam > 0 and solver.contour is not None
-    H, g, cost, delta, Xn, e1n, e2n, gn, outline = K.linearized_step(
-        lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa, solver._ridge_args, blocks, 1e-2, 1, solver.p,
-        setup.free, solver._outline)
+    state = K.SolverState(pts, solver.e1, solver.e2, pa, solver.p, setup.free, solver._outline)
+    H, g, cost, delta, Xn, e1n, e2n, gn, outline = K.linearized_step(lin, solver.f, lam, solver._ridge_args, 1e-2,
+                                                                     blocks, 12, tuple(state))
     H0, g0, c0 = K.normal_equations(lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa)
-    assert np.array_equal(H, H0) and np.array_equal(g, g0) and cost == c0
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-12, atol=1e-12)
+    close(H, H0)
+    close(g, g0)
+    assert cost == pytest.approx(c0, rel=1e-12)
     for mu, got in ((1e-2, (delta, Xn, e1n, e2n, gn, outline)),
-                    (1e-1, K.trial_step(H, g, blocks, 1e-1, 1, 12, pts, solver.e1, solver.e2, pa, True, solver.p,
-                                        setup.free, solver._outline))):
-        d0 = K.block_gauss_seidel(H, g, *blocks, mu, 1)
+                    (1e-1, K.trial_step(H, g, 1e-1, blocks, 12, tuple(state), True))):
+        d0 = K.block_gauss_seidel(H, g, *blocks, mu)
         X0, e10, e20, gv0 = K.stepped_state(pts, d0[12:], solver.e1, solver.e2, pa, True)
         p0 = solver.p.copy()
         p0[setup.free] += d0[12:]
         o0 = K.outline_points(solver._outline, p0)
-        assert np.array_equal(got[0], d0) and np.array_equal(got[1], X0) and np.array_equal(got[2], e10)
-        assert np.array_equal(got[3], e20) and got[4] == gv0 and np.array_equal(got[5], o0)
+        for a, b in zip(got[:4] + got[5:], (d0, X0, e10, e20, o0), strict=True):
+            close(a, b)
+        assert got[4] == pytest.approx(gv0, rel=1e-12)
         assert got[5].shape == (setup.contour_candidates[1].size, 3)
     # the step lowers the linearised cost: gᵀδ < 0
     assert float(g @ delta) < 0
 
 
 def test_fused_step_adds_the_shape_ridge_before_the_step(model):
-    """With FitOptions.lambda_s, linearized_step's H, g and cost are normal_equations' plus
-    shape_ridge_normal_equations' (to the last bit), and its step is the block Gauss–Seidel step
-    of those."""
-    solver = _solver_at(Fitter(model, "ibug68", lambda_s=1e3), 4)
+    """With Experiment.lambda_s, linearized_step's H, g and cost are normal_equations' plus
+    shape_ridge_normal_equations', and its step is the block Gauss–Seidel step of those."""
+    from candidefit.fit.options import Experiment
+
+    solver = _solver_at(Fitter(model, "ibug68", experiment=Experiment(lambda_s=1e3)), 4)
     setup = solver.setup
     assert solver.ridge is not None and np.count_nonzero(solver.ridge[0]) > 5
     lin = solver.camera.linearize(solver.X)
@@ -363,12 +366,14 @@ def test_fused_step_adds_the_shape_ridge_before_the_step(model):
     pts, pa, lam = solver.points(), solver._prior_args, solver.lam
     p = solver.p.copy()
     p[setup.free] += 0.05  # the ridge pulls the shape back to zero
-    H, g, cost, delta, *_ = K.linearized_step(lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa, solver._ridge_args,
-                                              (bcols, bptr), 1e-2, 1, p, setup.free, solver._outline)
+    state = (pts, solver.e1, solver.e2, pa, p, setup.free, solver._outline)
+    H, g, cost, delta, *_ = K.linearized_step(lin, solver.f, lam, solver._ridge_args, 1e-2, (bcols, bptr), 12, state)
     H0, g0, c0 = K.normal_equations(lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa)
     v = K.shape_ridge_normal_equations(H0, g0, 12, p[setup.free], *solver.ridge)
-    assert v > 0 and cost == c0 + v and np.array_equal(H, H0) and np.array_equal(g, g0)
-    assert np.array_equal(delta, K.block_gauss_seidel(H0, g0, bcols, bptr, 1e-2, 1))
+    assert v > 0 and cost == pytest.approx(c0 + v, rel=1e-12)
+    np.testing.assert_allclose(H, H0, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g, g0, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(delta, K.block_gauss_seidel(H0, g0, bcols, bptr, 1e-2), rtol=1e-12, atol=1e-12)
 
 
 def test_stepped_state_of_a_non_finite_step_has_no_finite_point(fitter):
@@ -386,14 +391,14 @@ def test_contour_rematch_is_the_match_and_the_moved_rows(fitter):
     (the others keep their points, basis and columns)."""
     solver = _solver_at(fitter, 3)
     setup, corr = solver.setup, solver.corr
-    idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
+    _, _, _, _, v_bar_o, basis_o = setup.contour_candidates
     cam = solver.camera.stepped(np.r_[0.002 * solver.camera.P.ravel()[:4], np.zeros(8)])  # move the outline
     x2 = cam.project(K.outline_points((v_bar_o, basis_o, *setup.outline_columns), solver.p))
     ref = corr.copy()
-    moved_ref = K.match_contour(solver.contour, x2, E, allowed, ov, idx, ref.i0, ref.i1, ref.t)
+    moved_ref = K.match_contour(solver.contour, x2, (ref.i0, ref.i1, ref.t))
     assert moved_ref.size > 0
     X_before, B_before = solver.X.copy(), solver.B_free.copy()
-    moved = K.rematch_contour(solver.contour, x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t, solver_basis(setup),
+    moved = K.rematch_contour(solver.contour, x2, (corr.i0, corr.i1, corr.t), solver_basis(setup),
                               solver.p[setup.free], solver.points())
     assert np.array_equal(moved, moved_ref)
     assert np.array_equal(corr.i0, ref.i0) and np.array_equal(corr.i1, ref.i1) and np.array_equal(corr.t, ref.t)

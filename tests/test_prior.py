@@ -59,9 +59,10 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
     from candidefit.fit.fitter import Fitter
     from candidefit.fit.solver import _Solver
 
-    fitter = Fitter(model, "ibug68", prior=name, prior_angle=30.0)
-    setup, term = fitter.setup(), fitter.term
-    assert type(term) is PRIORS[name]
+    fitter = Fitter(model, "ibug68", prior=name)
+    setup = fitter.setup()
+    assert type(fitter.term) is PRIORS[name]
+    term = setup.prior.term(name, angle_deg=30.0)
     rng = np.random.default_rng(2)
     # large enough that some triangles turn past 30 degrees (the hinge is active)
     p = rng.normal(0, 0.3, 79)
@@ -171,83 +172,66 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
             assert r.e_flip == 0
 
 
+def _fit(f, scheme, model, experiment=None, image_size=None, **options):
+    """One fit with the evaluation's research settings (``Experiment``) beside the options."""
+    from candidefit.fit.fitter import Fitter
+    from candidefit.fit.options import Experiment
+
+    return Fitter(model, scheme, experiment=Experiment(**(experiment or {})), **options).fit(f, image_size=image_size)
+
+
 def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, noisy_faces):
-    from candidefit.fit.fitting import effective_lambda, fit_landmarks
-
-    scheme, faces = noisy_faces
-    for f in faces:
-        kw = dict(image_size=f.image_size, contour="fixed", lambda_t=30.0)
-        fixed = fit_landmarks(f.landmarks, scheme, model, **kw)
-        cont = fit_landmarks(f.landmarks, scheme, model, lambda_floor=1.0, **kw)
-        start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
-        assert cont.e_flip == 0
-        assert start / 30.0 * (1.0 - 1e-9) <= cont.diagnostics.lambda_t_effective <= start * (1.0 + 1e-9)
-        if cont.diagnostics.lambda_t_effective < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
-            assert cont.mse_px2 < fixed.mse_px2
-        same = fit_landmarks(f.landmarks, scheme, model, lambda_floor=30.0, **kw)
-        assert same.mse_px2 == fixed.mse_px2
-        assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
-
-
-def test_lambda_relax_sets_the_continuation_steps(model, noisy_faces):
-    """FitOptions.lambda_relax: the default is the factor 3 (the same fit, bit for bit); every
-    weight a continuation ends at is the start weight divided by a power of the factor, or the
-    floor; a factor beyond start/floor goes from the start straight to the floor; without
-    lambda_floor the factor changes nothing."""
-    from candidefit.fit.fitting import LAMBDA_RELAX_FACTOR, effective_lambda, fit_landmarks
+    """Experiment.lambda_floor: the weight a continuation ends at is the start weight divided by
+    a power of 3 (LAMBDA_RELAX_FACTOR) or the floor, fold-free, with a closer landmark fit when
+    relaxed; a floor at the start weight is the plain fit."""
+    from candidefit.fit.fitting import LAMBDA_RELAX_FACTOR, effective_lambda
 
     assert LAMBDA_RELAX_FACTOR == 3.0
     scheme, faces = noisy_faces
     steps = set()
-    for f in faces[:3]:
+    for f in faces:
+        kw = dict(image_size=f.image_size, contour="fixed", lambda_t=30.0)
+        fixed = _fit(f.landmarks, scheme, model, **kw)
         # a floor this low is not reached: the continuation stops at its last fold-free weight
-        kw = dict(image_size=f.image_size, contour="fixed", lambda_t=30.0, lambda_floor=0.01)
+        cont = _fit(f.landmarks, scheme, model, {"lambda_floor": 0.01}, **kw)
         start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
-        floor = start * 0.01 / 30.0
-        default = fit_landmarks(f.landmarks, scheme, model, **kw)
-        three = fit_landmarks(f.landmarks, scheme, model, lambda_relax=3.0, **kw)
-        assert three.mse_px2 == default.mse_px2 and np.array_equal(three.shape, default.shape)
-        for relax in (1.5, 2.0, 3.0):
-            r = fit_landmarks(f.landmarks, scheme, model, lambda_relax=relax, **kw)
-            lam = r.diagnostics.lambda_t_effective
-            k = np.log(start / lam) / np.log(relax)
-            assert r.e_flip == 0 and abs(k - round(k)) < 1e-6 and floor < lam <= start * (1 + 1e-12), (relax, k)
-            steps.add(round(k))
-        jump = fit_landmarks(f.landmarks, scheme, model, lambda_relax=1e4, **kw)  # 1e4 > start / floor
-        assert jump.e_flip == 0
-        lam = jump.diagnostics.lambda_t_effective
-        assert min(abs(lam - start) / start, abs(lam - floor) / floor) <= 1e-9, (start, lam)
-        fixed = dict(kw, lambda_floor=None)
-        assert (fit_landmarks(f.landmarks, scheme, model, lambda_relax=1.5, **fixed).mse_px2
-                == fit_landmarks(f.landmarks, scheme, model, **fixed).mse_px2)
-    assert len(steps) >= 3  # the continuations stopped after different numbers of steps
+        lam = cont.diagnostics.lambda_t_effective
+        k = np.log(start / lam) / np.log(3.0)
+        assert cont.e_flip == 0 and start * 0.01 / 30.0 < lam <= start * (1.0 + 1e-9)
+        assert abs(k - round(k)) < 1e-6
+        steps.add(round(k))
+        if lam < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
+            assert cont.mse_px2 < fixed.mse_px2
+        same = _fit(f.landmarks, scheme, model, {"lambda_floor": 30.0}, **kw)
+        assert same.mse_px2 == fixed.mse_px2
+        assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
+    assert len(steps) >= 2  # the continuations stopped after different numbers of steps
 
 
-@pytest.mark.parametrize("field, value", [("prior", "smooth"), ("prior_angle", 0.0), ("prior_angle", 120.0),
-                                          ("prior_hinge_weight", -1.0), ("lambda_floor", float("nan")),
-                                          ("lambda_relax", 1.0), ("lambda_relax", 0.5), ("lambda_relax", float("inf")),
-                                          ("lambda_relax", "3")])
-def test_bad_prior_options_refused(model, noisy_faces, field, value):
+@pytest.mark.parametrize("field, value", [("hinge_weight", -1.0), ("lambda_floor", float("nan")),
+                                          ("lambda_floor", -1.0), ("lambda_s", "1")])
+def test_bad_research_settings_refused(model, field, value):
     from candidefit.errors import InputError
-    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.fit.fitter import Fitter
+    from candidefit.fit.options import Experiment
 
-    scheme, faces = noisy_faces
-    with pytest.raises(InputError, match=field.replace("_", "[-_]") if field != "prior_hinge_weight" else field):
-        fit_landmarks(faces[0].landmarks, scheme, model, **{field: value})
+    with pytest.raises(InputError, match=field) as e:
+        Fitter(model, "ibug68", experiment=Experiment(**{field: value}))
+    assert e.value.param == field
 
 
 def test_shape_ridge_shrinks_the_shape_and_is_part_of_the_cost(model, noisy_faces):
-    """FitOptions.lambda_s: a larger ridge weight gives a smaller ``Σ_j (d_j s_j)²`` and a larger
+    """Experiment.lambda_s: a larger ridge weight gives a smaller ``Σ_j (d_j s_j)²`` and a larger
     landmark error, the cost never increases and ends at landmarks + λ_t·g + λ_s·Σ(d_j s_j)² of the
     returned fit; a method without prior ignores it (the same fit, bit for bit)."""
     from candidefit.evaluation.synthetic import max_displacement
-    from candidefit.fit.fitting import effective_lambda, fit_landmarks
+    from candidefit.fit.fitting import effective_lambda
 
     scheme, faces = noisy_faces
     d = max_displacement(model.S, model.n_vertices)
     for f in faces[:2]:
         kw = dict(image_size=f.image_size, contour="fixed", prior="normals", lambda_t=10.0)
-        fits = [fit_landmarks(f.landmarks, scheme, model, lambda_s=ls, **kw) for ls in (0.0, 1e3, 1e4, 1e5)]
+        fits = [_fit(f.landmarks, scheme, model, {"lambda_s": ls}, **kw) for ls in (0.0, 1e3, 1e4, 1e5)]
         size = [float(np.sum((r.shape * d) ** 2)) for r in fits]
         assert size[0] > size[1] > size[2] > size[3] and size[3] < 0.2 * size[0]
         assert fits[3].mse_px2 > fits[0].mse_px2
@@ -259,17 +243,16 @@ def test_shape_ridge_shrinks_the_shape_and_is_part_of_the_cost(model, noisy_face
             want = (r.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
                     + lam_s * float(np.sum((r.shape * d) ** 2)))
             assert h[-1] == pytest.approx(want, rel=1e-9) or min(h) == pytest.approx(want, rel=1e-9)
-        plain = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S")
-        ridged = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S", lambda_s=1e5)
+        plain = _fit(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S")
+        ridged = _fit(f.landmarks, scheme, model, {"lambda_s": 1e5}, image_size=f.image_size, method="DLT-S")
         assert np.array_equal(plain.shape, ridged.shape) and plain.mse_px2 == ridged.mse_px2
 
 
 @pytest.mark.parametrize("value", [-1.0, float("nan"), 2e6, "1", True])
-def test_bad_lambda_s_refused(model, noisy_faces, value):
+def test_bad_lambda_s_refused(model, value):
     from candidefit.errors import InputError
-    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.fit.options import Experiment
 
-    scheme, faces = noisy_faces
     with pytest.raises(InputError, match="lambda_s") as e:
-        fit_landmarks(faces[0].landmarks, scheme, model, lambda_s=value)
+        Experiment(lambda_s=value).validated()
     assert e.value.param == "lambda_s"

@@ -39,10 +39,10 @@ def test_study_configs_cover_every_prior_and_the_references():
     assert [c.method for c in configs[:2]] == ["A6-WP", "DLT"]
     assert any(c.lambda_floor is not None for c in configs)
     # the shape ridge's rows include SHAPE_RIDGE_SETTING, every prior option given
-    from candidefit.fit.options import SHAPE_RIDGE_SETTING
+    from candidefit.evaluation.prior_study import SHAPE_RIDGE_SETTING
 
-    want = {"method": "DLT-S-lambda", "lambda_floor": None, **SHAPE_RIDGE_SETTING}
-    assert [c.options() for c in configs].count(want) == 1 and SHAPE_RIDGE_SETTING["lambda_s"] > 0
+    want = {"method": "DLT-S-lambda", **SHAPE_RIDGE_SETTING["options"], "experiment": SHAPE_RIDGE_SETTING["experiment"]}
+    assert [c.options() for c in configs].count(want) == 1 and SHAPE_RIDGE_SETTING["experiment"].lambda_s > 0
 
 
 def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):

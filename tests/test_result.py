@@ -249,7 +249,7 @@ def test_from_dict_round_trips(model, fits, kind):
 
 def test_the_json_records_the_options_it_was_fitted_with(model, fits, truth):
     """``options`` in the JSON is every FitOptions field (from FitOptions itself, not a copy of
-    some); a fit with ``lambda_s=500`` says so, and from_dict reads the options back (an old file
+    some); a fit with ``lambda_t=4.5`` says so, and from_dict reads the options back (an old file
     without them loads, with None)."""
     from candidefit.fit.options import FitOptions
 
@@ -260,20 +260,20 @@ def test_the_json_records_the_options_it_was_fitted_with(model, fits, truth):
     assert r.options == FitOptions(camera="pinhole").validated()
     s, a, v, cam = truth
     scheme = get_scheme("ibug68", model)
-    ridge = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE, lambda_s=500,
-                          prior="normals-hinge", prior_hinge_weight=10.0, lambda_floor=1.0, contour="fixed")
+    ridge = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE, lambda_t=4.5,
+                          prior="normals-hinge", tol=0.01, contour="fixed")
     rd = json.loads(json.dumps(ridge.to_dict(), allow_nan=False))
-    assert (rd["options"]["lambda_s"], rd["options"]["prior"], rd["options"]["prior_hinge_weight"],
-            rd["options"]["lambda_floor"], rd["options"]["contour"]) == (500.0, "normals-hinge", 10.0, 1.0, "fixed")
+    assert (rd["options"]["lambda_t"], rd["options"]["prior"], rd["options"]["tol"],
+            rd["options"]["contour"]) == (4.5, "normals-hinge", 0.01, "fixed")
     back = FitResult.from_dict(rd, model)
-    assert back.options == ridge.options and back.options.lambda_s == 500.0 and back.to_dict() == rd
+    assert back.options == ridge.options and back.options.lambda_t == 4.5 and back.to_dict() == rd
     old = {k: v for k, v in d.items() if k != "options"}  # written before the options were recorded
     assert FitResult.from_dict(old, model).options is None
     with pytest.raises(InputError, match="unknown fit option 'lambda_x'") as exc:
         FitResult.from_dict({**d, "options": {**d["options"], "lambda_x": 1.0}}, model)
     assert exc.value.param == "lambda_x"
-    with pytest.raises(InputError, match=r"lambda_s must be a number in \[0, 1e\+06\]"):
-        FitResult.from_dict({**d, "options": {**d["options"], "lambda_s": -1.0}}, model)
+    with pytest.raises(InputError, match=r"lambda_t must be a number in \[0, 1e\+06\]"):
+        FitResult.from_dict({**d, "options": {**d["options"], "lambda_t": -1.0}}, model)
 
 
 def test_the_json_names_the_model_and_from_dict_checks_it(model, fits):

@@ -1,8 +1,8 @@
 """Digest of many fits, to check that a change of the compiled kernels leaves every result as it was.
 
 ``write OUT`` fits the 50 bench faces with every method of ``METHODS`` and both contour modes
-(dynamic, fixed), and DLT-S-lambda with the shape ridge, a hinge prior and two sweeps and
-DLT-lambda with the camera outside the blocks, and pickles per fit the iterations, ``e_flip``,
+(dynamic, fixed), and DLT-S-lambda with the shape ridge, a hinge prior and the λ_t
+continuation (the evaluation's ``Experiment`` settings), and pickles per fit the iterations, ``e_flip``,
 the warnings and the numbers (shape, animation, the camera's ``to_dict`` numbers, MSE, ``e_flipw``,
 the prior, the cost history). ``compare A B`` prints the fits that differ in a count or warning
 code, how many are bit-identical and the largest relative change of a number. Run ``write``
@@ -36,17 +36,20 @@ def _numbers(value, out: list) -> list:
 def write(path: str) -> None:
     from candidefit.evaluation.bench import IMAGE_SIZE, benchmark_faces
     from candidefit.fit.fitter import Fitter
-    from candidefit.fit.options import METHODS
+    from candidefit.fit.options import METHODS, Experiment
     from candidefit.model.lookup import load_model
 
     model = load_model()
     scheme, faces = benchmark_faces(model)
     cases = [(m, {"contour": c}) for m in METHODS for c in ("dynamic", "fixed")]
-    cases += [("DLT-S-lambda", {"lambda_s": 0.5}), ("DLT-S-lambda", {"prior": "normals-hinge", "prior_angle": 30.0}),
-              ("DLT-S-lambda", {"sweeps": 2}), ("DLT-lambda", {"camera_in_blocks": False})]
+    cases += [("DLT-S-lambda", {"lambda_s": 0.5}), ("DLT-S-lambda", {"prior": "normals-hinge", "hinge_weight": 10.0}),
+              ("DLT-S-lambda", {"lambda_t": 30.0, "lambda_floor": 3.0})]
+    research = {f.name for f in Experiment.__dataclass_fields__.values()}
     digest = {}
     for method, options in cases:
-        fitter = Fitter(model, scheme, method=method, **options)
+        experiment = Experiment(**{k: v for k, v in options.items() if k in research})
+        fitter = Fitter(model, scheme, method=method, experiment=experiment,
+                        **{k: v for k, v in options.items() if k not in research})
         rows = []
         for face in faces:
             r = fitter.fit(face, image_size=IMAGE_SIZE)

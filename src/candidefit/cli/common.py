@@ -38,8 +38,7 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 #: (its ``param``); :func:`cli_message` rewrites the message with the flag.
 FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--camera",
               "focal_length": "--focal-length", "contour": "--contour", "method": "--method",
-              "image_size": "--image-size", "prior": "--prior", "lambda_s": "--lambda-s",
-              "prior_hinge_weight": "--hinge-weight", "shape_ridge": "--shape-ridge",
+              "image_size": "--image-size", "prior": "--prior",
               # the model file: find_model / load_model's 'path' (no other error names 'path')
               "path": "--model", "max_pixels": "--max-pixels",
               # fit and track (pipeline and detect)

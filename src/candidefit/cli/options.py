@@ -1,7 +1,7 @@
 """The fitting and detection options shared by ``fit``, ``track``, ``demo`` and ``batch``,
 declared once, and the one place that checks them and turns them into library objects.
 
-Each option is declared once, as a field of :class:`Fitting` (the ten fitting options) or
+Each option is declared once, as a field of :class:`Fitting` (the seven fitting options) or
 :class:`Detection` (the five detection options): its type, flag, help and default. A command
 takes them as one parameter, ``fitting: Fitting = Fitting()``, which the decorator
 :func:`shared_options` shows to Typer as the fields' options (the ``--help`` of every command
@@ -27,7 +27,7 @@ __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "max_pixels
 
 @dataclass(frozen=True)
 class Fitting:
-    """The ten fitting options as parsed (:func:`shared_options`): ``fitting.options()`` is their
+    """The seven fitting options as parsed (:func:`shared_options`): ``fitting.options()`` is their
     :class:`~candidefit.fit.options.FitOptions`."""
 
     method: Annotated[str, typer.Option(
@@ -38,14 +38,6 @@ class Fitting:
     prior: Annotated[str | None, typer.Option(
         "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, area-normals or turn-hinge "
         "(docs/estimator.md).")] = None
-    lambda_s: Annotated[float | None, typer.Option(
-        "--lambda-s", help="Weight λ_s of the ridge on the shape parameters (default 0; with --prior normals-hinge "
-        "--hinge-weight 10 --lambda 4.5 --lambda-s 1500: SHAPE_RIDGE_SETTING of docs/estimator.md).")] = None
-    shape_ridge: Annotated[str | None, typer.Option(
-        "--shape-ridge", help="Weight per shape unit of the --lambda-s ridge: uniform (default), observability, or "
-        "one comma-separated weight per shape unit (docs/estimator.md).")] = None
-    hinge_weight: Annotated[float | None, typer.Option(
-        "--hinge-weight", help="Weight β of the fold penalty of --prior normals-hinge (default 100).")] = None
     lambda_c: Annotated[float | None, typer.Option(
         "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")] = None
     camera: Annotated[str | None, typer.Option(
@@ -61,9 +53,7 @@ class Fitting:
         method's default."""
         from candidefit.fit.options import merge_options
 
-        shape_ridge = None if self.shape_ridge is None else _shape_ridge_arg(self.shape_ridge)
-        given = {"lambda_s": self.lambda_s, "shape_ridge": shape_ridge, "prior_hinge_weight": self.hinge_weight,
-                 "prior": self.prior, "lambda_t": self.lambda_t, "lambda_c": self.lambda_c}
+        given = {"prior": self.prior, "lambda_t": self.lambda_t, "lambda_c": self.lambda_c}
         kw = {"method": self.method, "camera": self.camera, "contour": self.contour,
               "focal_length": self.focal_length}
         return merge_options(None, {**kw, **{k: v for k, v in given.items() if v is not None}})
@@ -164,19 +154,6 @@ MaxPixelsOpt = typer.Option(
     None, "--max-pixels",
     help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).",
 )
-
-
-def _shape_ridge_arg(text: str):
-    """``--shape-ridge``: a name (``FitOptions.shape_ridge`` validates it), or comma-separated
-    numbers as a tuple of floats."""
-    parts = [t.strip() for t in text.split(",")]
-    if len(parts) == 1:
-        return parts[0]
-    try:
-        return tuple(float(t) for t in parts)
-    except ValueError:
-        raise InputError(f"--shape-ridge must be uniform, observability or comma-separated numbers (one weight "
-                         f"per shape unit), got {text!r}") from None
 
 
 def max_pixels_limit(value: int | None) -> int:

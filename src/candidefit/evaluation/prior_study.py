@@ -53,6 +53,7 @@ from candidefit.evaluation.synthetic import (
     max_displacement,
 )
 from candidefit.fit.fitter import Fitters
+from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -65,6 +66,7 @@ __all__ = [
     "PRIOR_SWEEPS",
     "CONTINUATIONS",
     "SHAPE_RIDGE",
+    "SHAPE_RIDGE_SETTING",
     "REFERENCES",
     "study_configs",
     "identity_spread",
@@ -83,13 +85,18 @@ PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
 }
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
-#: The shape ridge (FitOptions.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
-#: candidefit.fit.options.SHAPE_RIDGE_SETTING.
+#: The shape ridge (Experiment.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
+#: SHAPE_RIDGE_SETTING.
 SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
     ("normals-hinge", 4.5, 10.0, 0.0), ("normals-hinge", 4.5, 10.0, 500.0),
     ("normals-hinge", 4.5, 10.0, 1500.0), ("normals-hinge", 4.5, 10.0, 3000.0),
     ("normals", 5.0, None, 1000.0),
 )
+#: A shape-ridge setting for a closer 2D fit with the shape held steadier; not the default: it
+#: misses the MUCT targets on the current table, folds a MediaPipe-478 photo fit and makes
+#: tracked poses less steady (docs/research/priors.md). ``options`` and ``experiment`` of a Fitter.
+SHAPE_RIDGE_SETTING = {"options": {"prior": "normals-hinge", "lambda_t": 4.5},
+                       "experiment": Experiment(lambda_s=1500.0, hinge_weight=10.0)}
 #: The reference methods, without a prior.
 REFERENCES = ("A6-WP", "DLT")
 
@@ -109,13 +116,14 @@ class StudyConfig:
     prior_hinge_weight: float | None = None
 
     def options(self) -> dict:
-        """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks` (every prior option
-        given, so that a row does not depend on FitOptions' defaults; ``prior_hinge_weight``
+        """Keyword arguments of :meth:`Fitters.fit_landmarks <candidefit.fit.fitter.Fitters.fit_landmarks>`:
+        the options (every prior option given, so that a row does not depend on FitOptions'
+        defaults) and the :class:`~candidefit.fit.options.Experiment` (``prior_hinge_weight``
         None: the prior's own ``β``)."""
         kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
-            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor,
-                      lambda_s=self.lambda_s, prior_hinge_weight=self.prior_hinge_weight)
+            kw.update(prior=self.prior, lambda_t=self.lambda_t,
+                      experiment=Experiment(self.lambda_floor, self.lambda_s, self.prior_hinge_weight))
         return kw
 
 

@@ -95,7 +95,7 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
     if setup.contour_candidates[0].size == 0:
         return setup.contour_candidates[0]
     idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
-    return match_contour(np.ascontiguousarray(f[idx]), x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t)
+    return match_contour((np.ascontiguousarray(f[idx]), E, allowed, ov, idx), x2, (corr.i0, corr.i1, corr.t))
 
 
 def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray) -> np.ndarray:

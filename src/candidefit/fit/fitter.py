@@ -21,7 +21,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit import checks
-from candidefit.fit.options import COORDINATE_MAX_PX, FitOptions, merge_options
+from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, merge_options
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
@@ -248,6 +248,8 @@ class Fitter:
         ``ibug68``, ``ibug49``, ``all``, a CSV path, or a scheme object.
     options : FitOptions, optional
         Method and parameters.
+    experiment : Experiment, optional
+        Research settings of the evaluation's studies (not user options).
     **overrides
         Fields of :class:`FitOptions` overriding ``options`` (e.g. ``method="A6-WP"``).
 
@@ -258,7 +260,7 @@ class Fitter:
     """
 
     def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
-                 options: FitOptions | None = None, **overrides):
+                 options: FitOptions | None = None, *, experiment: Experiment | None = None, **overrides):
         if model is None:
             model = load_model()
         elif not isinstance(model, CandideModel):
@@ -271,8 +273,9 @@ class Fitter:
         self.kind = self.options.camera_kind
         self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False)}
         self.method = self._prepared[False].setup.method
-        self.term = self._prepared[False].setup.prior.term(self.options.prior, angle_deg=self.options.prior_angle,
-                                                   hinge_weight=self.options.prior_hinge_weight)
+        self.experiment = (experiment or Experiment()).validated()
+        self.term = self._prepared[False].setup.prior.term(self.options.prior,
+                                                           hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
 
     def __getstate__(self) -> dict:
@@ -496,10 +499,10 @@ class Fitter:
         if self.method.prior:
             given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
-            if options.lambda_s:
-                lam_s = effective_lambda(given, options.lambda_s, options.scale_invariant)
+            if self.experiment.lambda_s:
+                lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
         return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term,
-                                    lam_s), rho)
+                                    lam_s, self.experiment.lambda_floor), rho)
 
     def _solve(self, posed: _Posed, t_start: float) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
@@ -531,23 +534,24 @@ class Fitters:
         self.model = load_model() if model is None else model
         self._fitters: dict[tuple, Fitter] = {}
 
-    def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None,
-            **overrides) -> Fitter:
-        """The Fitter of ``scheme`` and ``options`` with ``overrides`` (see :class:`Fitter`)."""
+    def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None, *,
+            experiment: Experiment | None = None, **overrides) -> Fitter:
+        """The Fitter of ``scheme``, ``options`` with ``overrides`` and ``experiment`` (see :class:`Fitter`)."""
         if not isinstance(scheme, LandmarkScheme):
             scheme = get_scheme(scheme, self.model)
         opts = merge_options(options, overrides)
-        key = (scheme, opts)  # a scheme hashes and compares by its content (LandmarkScheme.fingerprint)
+        key = (scheme, opts, experiment)  # a scheme hashes and compares by its content (its fingerprint)
         fitter = self._fitters.get(key)
         if fitter is None:
-            fitter = self._fitters[key] = Fitter(self.model, scheme, opts)
+            fitter = self._fitters[key] = Fitter(self.model, scheme, opts, experiment=experiment)
         return fitter
 
     def fit_landmarks(self, landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
                       options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
-                      initial: InitialPoint | None = None, fixed_shape=None, **kwargs) -> FitResult:
+                      initial: InitialPoint | None = None, fixed_shape=None, experiment: Experiment | None = None,
+                      **kwargs) -> FitResult:
         """:func:`candidefit.fit.fitting.fit_landmarks` through these Fitters (``model``, if
-        given, must be this object's model).
+        given, must be this object's model; ``experiment``: as :class:`Fitter`'s).
 
         Raises
         ------
@@ -556,8 +560,8 @@ class Fitters:
         """
         if model is not None and model is not self.model:
             raise InputError("model must be the model these Fitters were made for", param="model")
-        return self.get(scheme, options, **kwargs).fit(landmarks, image_size=image_size, initial=initial,
-                                                       fixed_shape=fixed_shape)
+        fitter = self.get(scheme, options, experiment=experiment, **kwargs)
+        return fitter.fit(landmarks, image_size=image_size, initial=initial, fixed_shape=fixed_shape)
 
 
 class _OneThread:

@@ -6,8 +6,7 @@ The problem (Eq. 10 of Grasshof et al.)::
 
 with ``v̂ = v̄ + S·s + A·a`` (Eq. 1), ``v′`` the camera projection of the feature-point model
 points and ``g`` the topology-preserving prior (Eq. 9, :mod:`candidefit.fit.prior`; another prior
-term can be chosen with ``FitOptions.prior``, and ``FitOptions.lambda_floor`` relaxes ``λ_t``
-while the fit stays fold-free).
+term can be chosen with ``FitOptions.prior``).
 
 Procedures (``METHODS``):
 

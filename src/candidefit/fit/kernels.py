@@ -40,6 +40,8 @@ __all__ = [
     "PriorArrays",
     "Points",
     "VertexBasis",
+    "SolverState",
+    "Contour",
     "triangle_columns",
     "normal_equations",
     "block_gauss_seidel",
@@ -107,6 +109,28 @@ class Points(NamedTuple):
     B: np.ndarray  # (n, 3, F): their basis in the free parameters
     rcols: np.ndarray  # of int (n, F): each point's nonzero columns of B, increasing: rcols[i, :rn[i]]
     rn: np.ndarray  # of int (n,)
+
+
+class SolverState(NamedTuple):
+    """The state a step starts from (:func:`trial_step`, :func:`linearized_step`)."""
+
+    pts: tuple  # Points
+    e1: np.ndarray  # (T, 3): the deformed triangles' edges
+    e2: np.ndarray
+    prior: tuple  # PriorArrays
+    p: np.ndarray  # (K,): the parameters
+    free: np.ndarray  # of int (F,): the estimated ones (the columns of B)
+    outline: tuple  # VertexBasis of the outline vertices (O = 0: none)
+
+
+class Contour(NamedTuple):
+    """The dynamic contour as :func:`match_contour` takes it."""
+
+    q: np.ndarray  # (L, 2): the contour feature points
+    E: np.ndarray  # of int (E, 2): outline edges (indices into the projected outline and ov)
+    allowed: np.ndarray  # of bool (L, E): the edges each point may lie on
+    ov: np.ndarray  # of int (O,): the outline vertices' model indices
+    idx: np.ndarray  # of int (L,): the contour points' positions among the correspondences
 
 
 class VertexBasis(NamedTuple):
@@ -384,13 +408,24 @@ def _normal_equations(lin, pts, f, nc, lam, e1, e2, prior):  # pragma: no cover 
 # One damped, block Gauss–Seidel step
 # ------------------------------------------------------------------------------------------
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _damping_floor(H):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``ε = 1e-10·max(max diag H, 1e-12)`` (NaN if the diagonal has a NaN before a larger value)."""
+    dmax = 0.0
+    for i in range(H.shape[0]):
+        if H[i, i] > dmax or H[i, i] != H[i, i]:
+            dmax = H[i, i]
+            if dmax != dmax:
+                break
+    return 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
+
+
 @njit(cache=True, error_model="numpy")
-def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
     ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
-    when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel), ``sweeps``
-    passes; ``ε = 1e-10·max(max diag H, 1e-12)``. In the last pass ``g`` is updated only in the
-    columns a later block reads.
+    when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel, one pass;
+    only in the columns a later block reads); ``ε = 1e-10·max(max diag H, 1e-12)``.
 
     Parameters
     ----------
@@ -399,7 +434,6 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     cols, ptr : ndarray of int
         Block ``b`` is ``cols[ptr[b]:ptr[b + 1]]``.
     mu : float
-    sweeps : int
 
     Returns
     -------
@@ -408,13 +442,7 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     """
     N = H.shape[0]
     nb = ptr.size - 1
-    dmax = 0.0
-    for i in range(N):
-        if H[i, i] > dmax or H[i, i] != H[i, i]:
-            dmax = H[i, i]
-            if dmax != dmax:
-                break
-    floor = 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
+    floor = _damping_floor(H)
     delta = np.zeros(N)
     gc = g.copy()
     m_max = 0
@@ -428,36 +456,34 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     rhs = np.empty(m_max)
     db = np.empty(m_max)
     upd = np.empty(N, dtype=np.int64)
-    for sweep in range(sweeps):
-        final = sweep == sweeps - 1
-        for b in range(nb):
-            c = cols[ptr[b]:ptr[b + 1]]
-            m = c.size
+    for b in range(nb):
+        c = cols[ptr[b]:ptr[b + 1]]
+        m = c.size
+        for i in range(m):
+            rhs[i] = gc[c[i]]
+        if cholesky_factor(H, c, mu, floor, Lt):
+            cholesky_solve(Lt, m, rhs, db)
+        else:
+            A = Hb[:m, :m]  # not positive definite (rare): NumPy's least squares
             for i in range(m):
-                rhs[i] = gc[c[i]]
-            if cholesky_factor(H, c, mu, floor, Lt):
-                cholesky_solve(Lt, m, rhs, db)
-            else:
-                A = Hb[:m, :m]  # not positive definite (rare): NumPy's least squares
-                for i in range(m):
-                    for j in range(m):
-                        A[i, j] = H[c[i], c[j]]
-                    A[i, i] += mu * H[c[i], c[i]] + floor
-                with objmode(sol="float64[:]"):
-                    sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
-                db[:m] = sol
-            n_upd = 0
-            for i in range(N):  # the columns of g read after this block
-                if not final or last[i] > b:
-                    upd[n_upd] = i
-                    n_upd += 1
-            for j in range(m):
-                d = -db[j]
-                delta[c[j]] += d
-                Hj = H[c[j]]  # (H is symmetric: its row, contiguous, is the column)
-                for t in range(n_upd):
-                    i = upd[t]
-                    gc[i] += Hj[i] * d
+                for j in range(m):
+                    A[i, j] = H[c[i], c[j]]
+                A[i, i] += mu * H[c[i], c[i]] + floor
+            with objmode(sol="float64[:]"):
+                sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
+            db[:m] = sol
+        n_upd = 0
+        for i in range(N):  # the columns of g read after this block
+            if last[i] > b:
+                upd[n_upd] = i
+                n_upd += 1
+        for j in range(m):
+            d = -db[j]
+            delta[c[j]] += d
+            Hj = H[c[j]]  # (H is symmetric: its row, contiguous, is the column)
+            for t in range(n_upd):
+                i = upd[t]
+                gc[i] += Hj[i] * d
     return delta
 
 
@@ -706,7 +732,7 @@ def _outline_points(vb, p):  # pragma: no cover - compiled (tests/test_kernels.p
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
+def _match_contour(contour, x2, corr):  # pragma: no cover - compiled (tests/test_kernels.py)
     """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
     projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /
     ‖b − a‖², 0, 1)``, distance ``‖q − a − t(b − a)‖``; the first edge of least distance).
@@ -714,18 +740,11 @@ def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover -
 
     Parameters
     ----------
-    q : ndarray (L, 2)
-        The contour feature points.
+    contour : Contour
+        The contour feature points and the outline edges they may lie on.
     x2 : ndarray (O, 2)
         The projected outline vertices.
-    E : ndarray of int (E, 2)
-        Outline edges (indices into x2 and ov).
-    allowed : ndarray of bool (L, E)
-    ov : ndarray of int (O,)
-        The outline vertices' model indices.
-    idx : ndarray of int (L,)
-        The contour points' positions among the correspondences.
-    i0, i1, t : ndarray
+    corr : (i0, i1, t)
         The correspondences (updated).
 
     Returns
@@ -733,6 +752,8 @@ def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover -
     ndarray of int
         The positions (from ``idx``) whose correspondence moved.
     """
+    q, E, allowed, ov, idx = contour
+    i0, i1, t = corr
     L = q.shape[0]
     moved = np.empty(L, dtype=np.int64)
     n_moved = 0
@@ -769,13 +790,13 @@ def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover -
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, error_model="numpy")
-def _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior, with_prior, p, free,
-                outline):  # pragma: no cover - compiled (tests)
-    """The damped step at ``μ`` (:func:`block_gauss_seidel` of the ``blocks`` ``(cols, ptr)``)
-    and the trial state there (:func:`stepped_state`): model points, edges, the prior and the
-    outline vertices at ``p + δ`` (:func:`outline_points` of the :class:`VertexBasis`
-    ``outline``; none when it has no vertex)."""
-    delta = _block_gauss_seidel(H, g, blocks[0], blocks[1], mu, sweeps)
+def _trial_step(H, g, mu, blocks, nc, state, with_prior):  # pragma: no cover - compiled (tests)
+    """The damped step at ``μ`` (:func:`block_gauss_seidel` of the ``blocks`` ``(cols, ptr)``,
+    ``nc`` camera columns first) and the trial state there (:class:`SolverState` ``state``;
+    :func:`stepped_state`): model points, edges, the prior (if ``with_prior``) and the outline
+    vertices at ``p + δ`` (:func:`outline_points`; none when the outline has no vertex)."""
+    pts, e1, e2, prior, p, free, outline = state
+    delta = _block_gauss_seidel(H, g, blocks[0], blocks[1], mu)
     dp = delta[nc:]
     X_new, e1n, e2n, value = _stepped_state(pts, dp, e1, e2, prior, with_prior)
     if outline[0].shape[0] > 0:
@@ -789,60 +810,34 @@ def _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior, with_prior, p,
 
 
 @njit(cache=True, error_model="numpy")
-def _linearized_step(lin, pts, f, nc, lam, e1, e2, prior, ridge, blocks, mu, sweeps, p, free,
-                     outline):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """One outer iteration's compiled part (Eq. 10): the normal equations at the current state
-    (:func:`normal_equations`, and the shape ridge's) and the first damped step with its trial state
-    (:func:`trial_step`).
+def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no cover - compiled (tests)
+    """One outer iteration's compiled part (Eq. 10): the normal equations at ``state``
+    (:func:`normal_equations`, plus the shape ridge ``ridge = (weights, target)``, empty arrays:
+    none) and the first damped step with its trial state (:func:`trial_step`).
 
-    Parameters
-    ----------
-    lin, pts, f, nc, lam, e1, e2, prior
-        As :func:`normal_equations` (``pts.X``: the model points).
-    ridge : (ndarray (F,), ndarray (F,))
-        The shape ridge's weights and target (:func:`shape_ridge_normal_equations`, added
-        before the step; empty arrays: none).
-    blocks : (ndarray of int, ndarray of int)
-        The blocks ``(cols, ptr)`` (:func:`candidefit.fit.setup.block_columns`).
-    mu : float
-        The damping ``μ``.
-    sweeps : int
-    p : ndarray (K,)
-        The parameters; ``free`` (F,) the estimated ones (the columns of B).
-    outline : VertexBasis
-        The outline vertices and their basis (O, 3, K); O = 0: no outline.
-
-    Returns
-    -------
-    H, g, cost
-        :func:`normal_equations` (with the ridge: its value in ``cost``).
-    delta, X_new, e1_new, e2_new, g_new, outline
-        :func:`trial_step`.
+    ``lin``, ``f``, ``nc``, ``lam`` as :func:`normal_equations`; ``mu``, ``blocks``, ``state``
+    as :func:`trial_step`. Returns ``H, g, cost`` (the ridge's value in ``cost``), then
+    :func:`trial_step`'s ``delta, X_new, e1_new, e2_new, g_new, outline``.
     """
+    pts, e1, e2, prior, p, free, _ = state
     H, g, cost = _normal_equations(lin, pts, f, nc, lam, e1, e2, prior)
     if ridge[0].size:
         pf = np.empty(free.size)
         for j in range(free.size):
             pf[j] = p[free[j]]
         cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge[0], ridge[1])
-    delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior,
-                                                              lam != 0.0, p, free, outline)
+    delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, mu, blocks, nc, state, lam != 0.0)
     return H, g, cost, delta, X_new, e1n, e2n, value, outline_new
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rematch_contour(q, x2, E, allowed, ov, idx, i0, i1, t, vb, p, pts):  # pragma: no cover - compiled (tests)
+def _rematch_contour(contour, x2, corr, vb, p, pts):  # pragma: no cover - compiled (tests)
     """The dynamic contour's re-match (:func:`match_contour`) and the model points and basis of
-    the correspondences that moved (:func:`interpolate_rows`, written into ``pts``).
-
-    Returns
-    -------
-    ndarray of int
-        The positions whose correspondence moved.
-    """
-    moved = _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t)
+    the correspondences that moved (:func:`interpolate_rows` of ``vb`` and ``p``, written into
+    ``pts``). Returns the positions whose correspondence moved."""
+    moved = _match_contour(contour, x2, corr)
     if moved.size:
-        _interpolate_rows(moved, i0, i1, t, vb, p, pts)
+        _interpolate_rows(moved, corr[0], corr[1], corr[2], vb, p, pts)
     return moved
 
 

@@ -4,8 +4,7 @@ returns one :class:`FitState`.
 - ``alternating`` (Grasshof et al., DLT-S-λ and its relatives, WP-S): the camera and the
   correlation subsets ``U_k`` (:mod:`candidefit.fit.subsets`) are estimated in turn, each
   subset with the others held fixed, minimising Eq. 10 until the cost decreases by less than
-  ``tol`` (relative), with patience while the prior unfolds triangles and the optional λ_t
-  continuation (``FitOptions.lambda_floor``).
+  ``tol`` (relative), with patience while the prior unfolds triangles.
 - ``joint`` (Ahlberg & Forchheimer 2003, A-WP/A6-WP, Eq. 8): camera and parameters in one
   damped Gauss–Newton problem, then again with the shape fixed.
 - ``linear`` (Ahlberg 2001, A/A6, Eq. 5): linearised small rotation, orthographic, one linear
@@ -44,8 +43,8 @@ __all__ = [
 #: Outer iterations a fit with the prior may go on past the tolerance while triangles are
 #: folded (and the cost still falls); measured: 10-24 iterations unfold the last folds.
 UNFOLD_PATIENCE = 20
-#: λ_t continuation: the default factor the prior weight is divided by each time a fit has
-#: converged fold-free (until FitOptions.lambda_floor); a fit uses FitOptions.lambda_relax.
+#: λ_t continuation: the factor the prior weight is divided by each time a fit has converged
+#: fold-free (until Experiment.lambda_floor).
 LAMBDA_RELAX_FACTOR = LAMBDA_RELAX_DEFAULT
 #: Relative tolerance of the joint procedure's stages (at most ``FitOptions.tol``).
 JOINT_TOL = 1e-6
@@ -73,8 +72,10 @@ class Problem:
     term : PriorTerm
         The prior ``g`` (``FitOptions.prior``).
     lambda_s : float
-        The shape ridge's weight used (``FitOptions.lambda_s`` scaled like ``lambda_t``), 0
+        The shape ridge's weight used (``Experiment.lambda_s`` scaled like ``lambda_t``), 0
         without prior or ridge.
+    lambda_floor : float or None
+        ``Experiment.lambda_floor`` (the λ_t continuation), None: none.
     """
 
     setup: FitSetup
@@ -87,6 +88,7 @@ class Problem:
     lambda_t: float
     term: PriorTerm
     lambda_s: float = 0.0
+    lambda_floor: float | None = None
 
 
 @dataclass
@@ -145,8 +147,8 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, sweeps=pb.options.sweeps,
-                     lambda_s=pb.lambda_s, contour=rematch and dynamic)
+    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, lambda_s=pb.lambda_s,
+                     contour=rematch and dynamic)
     return solver, corr, dynamic
 
 
@@ -167,7 +169,7 @@ def joint(pb: Problem) -> FitState:
     for b in range(len(setup.blocks)):
         for _ in range(options.max_iterations):
             it += 1
-            ok = solver.iterate(with_camera=True, block=b)
+            ok = solver.iterate(block=b)
             prev, cost = history[-1], solver.cost()
             history.append(cost)
             if not ok or prev - cost <= tol * max(prev, 1e-300):
@@ -176,75 +178,76 @@ def joint(pb: Problem) -> FitState:
 
 
 def alternating(pb: Problem) -> FitState:
-    """Grasshof et al.: camera and subset steps in turn, minimising Eq. 10.
-
-    With ``camera_in_blocks`` the camera is refined (geometric error, Gauss–Newton) inside every
-    subset step, starting from the DLT; else it is re-estimated in its own step (the paper's
-    alternation). Converged when the cost decreases by less than ``tol`` (relative) -- unless,
-    with the prior on, triangles are still folded: then up to :data:`UNFOLD_PATIENCE` more
-    iterations while the cost still falls and the folds do not grow. With ``lambda_floor`` the
-    prior weight is divided by ``lambda_relax`` (default :data:`LAMBDA_RELAX_FACTOR`) after
-    every fold-free convergence (the last fold-free state is returned)."""
-    setup, options = pb.setup, pb.options
+    """Grasshof et al.: camera and subset steps in turn (the camera refined with every subset,
+    starting from the DLT), minimising Eq. 10 (:func:`_level`); with ``pb.lambda_floor`` the
+    λ_t continuation (:func:`_continuation`). The lowest-cost state seen is returned."""
     solver, corr, dynamic = _start(pb, rematch=True)
     history = [solver.cost()]
-    separate_camera_step = not options.camera_in_blocks
-    # the best state seen: with the dynamic contour the correspondences move between
-    # iterations, so the cost (point to nearest outline point) is not monotone by construction
-    best = (history[0], solver.camera, solver.p.copy(), corr.copy())
-    patience, folds_at_tol = UNFOLD_PATIENCE, None
-    # λ_t continuation (FitOptions.lambda_floor): the lowest weight, scaled like λ_t itself
-    floor = None
-    if options.lambda_floor is not None and solver.lam > 0:
-        floor = solver.lam * min(options.lambda_floor / options.lambda_t, 1.0)
-    fold_free, lam_used = None, solver.lam
-    converged = False
-    it = 0
-    for it in range(1, options.max_iterations + 1):
-        if separate_camera_step and not (it == 1 and pb.camera0 is not None):
-            solver.camera_step()
-        known = None if separate_camera_step else history[-1]  # Eq. 10 at the current state
-        ok = solver.iterate(with_camera=options.camera_in_blocks, cost=known)
-        cost = solver.last_cost if ok else history[-1]
+    its = range(1, pb.options.max_iterations + 1)
+    best, it, converged = _level(solver, corr, dynamic, pb.options.tol, history, its, UNFOLD_PATIENCE)
+    lam_used = solver.lam
+    if converged and pb.lambda_floor is not None and solver.lam > 0:
+        floor = solver.lam * min(pb.lambda_floor / pb.options.lambda_t, 1.0)  # scaled like λ_t
+        best, it, converged, lam_used = _continuation(pb, solver, (corr, dynamic, history), best, it, floor)
+    _, camera, p, corr = best
+    return _state(solver, corr, camera, p, history, it, converged, lam_used)
+
+
+def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
+           patience: int) -> tuple[tuple, int, bool]:
+    """Outer iterations ``its`` at one prior weight, until the cost decreases by less than ``tol``
+    (relative) -- unless triangles are still folded: then up to ``patience`` more iterations
+    while the cost falls and the folds do not grow. Returns the best state ``(cost, camera, p,
+    correspondences)`` (with the dynamic contour the cost is not monotone), the last iteration
+    and whether the level converged."""
+    best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
+    folds_at_tol, it = None, its.start - 1
+    for it in its:
+        prev = history[-1]
+        ok = solver.iterate(cost=prev)
+        cost = solver.last_cost if ok else prev
         if dynamic and solver.rematch_contour():
             cost = solver.cost()
-        prev = history[-1]
         history.append(cost)
         if cost < best[0]:
             best = (cost, solver.camera, solver.p.copy(), corr.copy())
-        # (not after a relaxation of λ: a fold there ends the continuation)
-        level_done = not ok
+        if not ok:
+            return best, it, True
         decrease = prev - cost
-        if ok and decrease <= options.tol * max(prev, 1e-300):
+        if decrease <= tol * max(prev, 1e-300):
             n_folded = solver.n_flipped() if solver.lam else 0
-            if folds_at_tol is None:
-                folds_at_tol = n_folded
-            if (decrease <= 0.0 or n_folded == 0 or n_folded > folds_at_tol or patience == 0
-                    or fold_free is not None):
-                level_done = True
+            folds_at_tol = n_folded if folds_at_tol is None else folds_at_tol
+            if decrease <= 0.0 or n_folded == 0 or n_folded > folds_at_tol or patience <= 0:
+                return best, it, True
             patience -= 1
-        if not level_done:
-            continue
-        converged = True
-        if floor is None:
-            break
-        # λ_t continuation: relax the weight while the converged fit is fold-free
-        folded = solver.term.n_flipped(*setup.prior.edges(best[2])) > 0
+    return best, it, False
+
+
+def _continuation(pb: Problem, solver: _Solver, run: tuple, best: tuple, it: int,
+                  floor: float) -> tuple[tuple, int, bool, float]:
+    """The λ_t continuation (``Experiment.lambda_floor``): while the converged fit is fold-free,
+    divide the weight by :data:`LAMBDA_RELAX_FACTOR` (down to ``floor``) and go on from the best
+    state; a fold ends it at the last fold-free state. ``run``: the correspondences, whether the
+    contour is dynamic, the cost history. Returns ``(best, it, converged, lambda used)``."""
+    corr, dynamic, history = run
+    its = range(it + 1, pb.options.max_iterations + 1)
+    fold_free, lam_used, converged = None, solver.lam, True
+    while converged:
+        folded = solver.term.n_flipped(*pb.setup.prior.edges(best[2])) > 0
         if folded and fold_free is not None:
-            best, lam_used = fold_free
+            (best, lam_used), converged = fold_free, True
             break
         if folded or solver.lam <= floor * (1.0 + 1e-12):
             break
         fold_free = (best, solver.lam)
         _, camera, p, saved = best
         solver.restore(camera, p, saved)
-        solver.relax_prior(max(solver.lam / options.lambda_relax, floor))
+        solver.relax_prior(max(solver.lam / LAMBDA_RELAX_FACTOR, floor))
         lam_used = solver.lam
         history.append(solver.cost())
-        best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
-        patience, folds_at_tol, converged = UNFOLD_PATIENCE, None, False
-    _, camera, p, corr = best
-    return _state(solver, corr, camera, p, history, it, converged, lam_used)
+        best, it, converged = _level(solver, corr, dynamic, pb.options.tol, history, its, 0)
+        its = range(it + 1, pb.options.max_iterations + 1)
+    return best, it, converged, lam_used
 
 
 def linear(pb: Problem) -> FitState:
@@ -323,7 +326,7 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     flat, ptr = block_columns([np.arange(0)], cam.n_params)
 
     def solve(H: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray:
-        return block_gauss_seidel(H, g, flat, ptr, mu, 1)
+        return block_gauss_seidel(H, g, flat, ptr, mu)
 
     return refine_camera(cam, X, f, WEAK_REFINE, solve=solve)
 

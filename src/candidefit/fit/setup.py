@@ -12,7 +12,6 @@ from candidefit.fit.contour import ContourCandidates, _contour_candidates
 from candidefit.fit.kernels import TriangleColumns, triangle_columns, vertex_columns
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
-from candidefit.fit.ridge import unit_multipliers
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.fit.subsets import SubsetSplit, split_parameters
 from candidefit.model.candide import CandideModel
@@ -65,10 +64,8 @@ class FitSetup:
         Keyword-only: each vertex's nonzero columns (:func:`~candidefit.fit.kernels.vertex_columns`)
         of :attr:`basis`, :attr:`free_basis` and the outline vertices' basis.
     shape_ridge_weights : ndarray (F,)
-        Keyword-only: ``m_j·d_j²`` of each free shape parameter (``d_j`` its unit's largest
-        vertex displacement, ``m_j`` the multiplier of ``FitOptions.shape_ridge``,
-        :func:`candidefit.fit.ridge.unit_multipliers`), 0 for the action parameters: the shape
-        ridge's weights per unit of ``λ_s`` (``FitOptions.lambda_s``).
+        ``d_j²`` (``d_j`` the largest vertex displacement of shape unit ``j``) of the free shape
+        parameters, 0 for the action parameters: the shape ridge's weights per unit of ``λ_s``.
     block_columns : dict
         Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
         (:func:`block_columns`) with the first ``nc`` camera columns, by ``(nc, block)`` (made on
@@ -155,14 +152,13 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     if options.contour == "exclude":
         scheme = scheme.without_contour()
         pi, vi, contour = pi[~contour], vi[~contour], contour[~contour]
-    restricted = options.correlation == "restricted"
     allowed_a = None
     if method.action_units == "a6":
         allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
     # subsets from the fixed correspondence (contour points included at their nominal vertices)
-    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c, restricted,
+    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c,
                           M_I=scheme.pair_rows(model.S))
-    an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c, restricted,
+    an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c,
                           allowed=allowed_a, M_I=scheme.pair_rows(model.A))
     ks = model.n_shape_units
     est_s = np.array(sh.estimable, dtype=np.int64)
@@ -191,8 +187,6 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     outline = jaw_outline_edges(model)
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
-    multipliers = unit_multipliers(options.shape_ridge, scheme.pair_rows(model.S),
-                                   scheme.pair_rows(model.A)[:, est_a - ks])
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
@@ -203,18 +197,16 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                      basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                      outline_columns=vertex_columns(on_outline[5]),
-                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks, multipliers),
+                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
                      edge_vertices=np.asarray(scheme.edge_vertices), edge_t=np.asarray(scheme.edge_t))
     return setup
 
 
-def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int,
-                         multipliers: np.ndarray) -> np.ndarray:
-    """``m_j·d_j²`` (``d_j² = max_i ‖basis_{i,:,j}‖²``) of the free shape parameters, 0 for the
-    others: the weights of the shape ridge ``λ_s·Σ_j m_j·(d_j·s_j)²``."""
+def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int) -> np.ndarray:
+    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free shape parameters, 0 for the others: the
+    weights of the shape ridge ``λ_s·Σ_j (d_j·s_j)²``."""
     d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
-    m = np.asarray(multipliers, dtype=float)[np.minimum(free, n_shape - 1)]
-    return np.ascontiguousarray(np.where(free < n_shape, m * d2, 0.0))
+    return np.ascontiguousarray(np.where(free < n_shape, d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:

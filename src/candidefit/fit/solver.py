@@ -1,25 +1,14 @@
-"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block (its step:
-:func:`candidefit.geometry.gauss_newton.damped_step`).
+"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block.
 
-The package has one Levenberg–Marquardt step and two loops around it, plus one loop of its own:
-
-- :func:`~candidefit.geometry.gauss_newton.damped_step`: the step (``μ`` ×10 until a trial lowers
-  the cost, ÷10 after), the only one;
-- this solver (:class:`_Solver`): Eq. 10 in the camera and the free parameters, the damped
-  system solved block by block (the compiled :func:`candidefit.fit.kernels.block_gauss_seidel`),
-  the trial state compiled with the step; its outer loop (when to rematch the contour, relax
-  ``λ_t``, stop) is :mod:`candidefit.fit.procedures`';
-- :func:`~candidefit.geometry.gauss_newton.refine_camera`: a camera alone for fixed model points,
-  its stopping rule a parameter (the alternation's camera step, the A/A6 camera,
-  ``estimate_weak_perspective(refine=True)``); it cannot be this solver, which needs a
-  :class:`~candidefit.fit.setup.FitSetup` (geometry sits below fit);
-- ``candidefit.geometry.estimation._refine_pinhole``: the pinhole pose and focal length from
-  several starts, with its own loop because its rules are not :class:`StoppingRule
-  <candidefit.geometry.gauss_newton.StoppingRule>`'s: the focal length held at a bound of its
-  range while the gradient pushes it out (a column frozen per step), the end on the
-  Gauss–Newton model's predicted decrease with a last step within rounding (a Newton polish),
-  and no camera at all after 100 steps (a start running away to the orthographic limit).
-  Moving it onto ``damped_step`` would change the digits of every pinhole fit.
+The package has one Levenberg–Marquardt step,
+:func:`~candidefit.geometry.gauss_newton.damped_step` (``μ`` ×10 until a trial lowers the cost,
+÷10 after), and two loops around it: this solver (Eq. 10 in the camera and the free
+parameters, needing a :class:`~candidefit.fit.setup.FitSetup`) and
+:func:`~candidefit.geometry.gauss_newton.refine_camera` (a camera alone for fixed model points;
+geometry sits below fit, so it cannot use this solver). The pinhole start
+(``candidefit.geometry.estimation._refine_pinhole``) keeps a loop of its own: a focal length held
+at a bound of its range, a Newton polish at the end and a give-up after 100 steps are rules
+``StoppingRule`` does not have, and moving it would change the digits of every pinhole fit.
 """
 
 from __future__ import annotations
@@ -32,6 +21,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
+    Contour,
     PriorArrays,
     VertexBasis,
     interpolate_rows,
@@ -63,23 +53,16 @@ _MAX_TRIES = 8
 class _Solver:
     """Minimises Eq. 10: Gauss–Newton outer iterations, each sweeping the blocks in turn.
 
-    At every outer iteration the landmark residuals and the prior (Eq. 9) are linearised once
-    in all free parameters (analytic Jacobians: ``∂x/∂X · B`` for the landmarks, the
-    closed-form normal derivatives for the prior), and the normal equations ``H = JᵀJ``,
-    ``g = Jᵀr`` are formed (the compiled :func:`candidefit.fit.kernels.normal_equations`).
-    The blocks (the subsets ``U_k``, each together with the camera parameters when
-    ``with_camera``) are then solved one after another, each with the others held at their
-    latest values (block Gauss–Seidel: ``g`` is updated after every block). The resulting step
-    is accepted only if the true, non-linear cost decreases; otherwise the damping ``μ`` grows
-    tenfold and the sweep is repeated (Levenberg–Marquardt).
-
-    With ``lambda_s > 0`` (and a method with a prior) Eq. 10 gets the shape ridge
-    ``λ_s·Σ_j d_j²·s_j²`` (``FitOptions.lambda_s``; the compiled
-    :func:`candidefit.fit.kernels.shape_ridge_normal_equations` adds it to ``H`` and ``g``).
+    Each outer iteration linearises the landmark residuals and the prior (Eq. 9) in all free
+    parameters (analytic Jacobians), forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
+    subsets ``U_k``, each with the camera parameters) in turn, each with the others at their
+    latest values (block Gauss–Seidel); the step is accepted only if the non-linear cost
+    decreases, else ``μ`` grows tenfold. With ``lambda_s > 0`` (a method with a prior) Eq. 10
+    gets the shape ridge ``λ_s·Σ_j d_j²·s_j²`` (``Experiment.lambda_s``).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, sweeps: int = 1, lambda_s: float = 0.0, contour: bool = False):
+                 prior: PriorTerm | None = None, *, lambda_s: float = 0.0, contour: bool = False):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = np.ascontiguousarray(f, dtype=float)
@@ -88,7 +71,6 @@ class _Solver:
         self.camera = camera
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
-        self.sweeps = int(sweeps)
         self.last_cost = float("nan")
         pc = setup.prior_columns
         w, w_h, cos0 = self.term.weights
@@ -102,8 +84,10 @@ class _Solver:
         #: the ridge as the fused kernel takes it (empty arrays: none)
         self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
         idx, _, _, _, v_bar_o, basis_o = setup.contour_candidates
-        #: the dynamic contour (:meth:`rematch_contour`): its feature points, or None
-        self.contour = np.ascontiguousarray(self.f[idx]) if contour and idx.size else None
+        #: the dynamic contour (:meth:`rematch_contour`) as the kernels take it, or None
+        _, ov, E, allowed, _, _ = setup.contour_candidates
+        self.contour = (tuple(Contour(np.ascontiguousarray(self.f[idx]), E, allowed, ov, idx))
+                        if contour and idx.size else None)
         #: the outline the trial steps compute (none without the dynamic contour)
         self._outline = tuple(VertexBasis(v_bar_o, basis_o, *setup.outline_columns) if self.contour is not None else
                               VertexBasis(np.zeros((0, 3)), np.zeros((0, 3, setup.basis.shape[2])),
@@ -191,7 +175,7 @@ class _Solver:
         return c + self.lam * self.g_value if self.lam else c
 
     # iterations ------------------------------------------------------------------------------
-    def iterate(self, with_camera: bool, cost: float | None = None, block: int | None = None) -> bool:
+    def iterate(self, cost: float | None = None, block: int | None = None) -> bool:
         """One outer iteration: linearise, one damped Gauss–Newton step over the blocks (columns
         of the free vector), accepted if it lowers Eq. 10
         (:func:`candidefit.geometry.gauss_newton.damped_step`). The
@@ -203,13 +187,12 @@ class _Solver:
         only this block of :attr:`FitSetup.block_local` (default all, in turn). Returns False if
         no decrease could be found."""
         cam = self.camera
-        nc = cam.n_params if with_camera else 0
-        setup, lam = self.setup, self.lam
+        nc = cam.n_params
+        setup, lam, p = self.setup, self.lam, self.p
         blocks = setup.columns(nc, block)
-        pts, e1, e2, pa, outline, p, sweeps = (self.points(), self.e1, self.e2, self._prior_args, self._outline,
-                                               self.p, self.sweeps)
-        H, g, c, *first = linearized_step(tuple(cam.linearize(self.X)), pts, self.f, nc, lam, e1, e2, pa,
-                                          self._ridge_args, blocks, self.mu, sweeps, p, setup.free, outline)
+        at = (self.points(), self.e1, self.e2, self._prior_args, p, setup.free, self._outline)  # a SolverState
+        H, g, c, *first = linearized_step(tuple(cam.linearize(self.X)), self.f, lam, self._ridge_args, self.mu,
+                                          blocks, nc, at)
         p_free = p[setup.free] if self.ridge is not None else None
         if cost is None:
             cost = c + lam * self.g_value if lam else c  # the prior over all triangles
@@ -218,15 +201,14 @@ class _Solver:
 
         def solve(mu: float) -> np.ndarray:
             if not latest[0]:
-                latest[0] = trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, pa, bool(lam), p, setup.free,
-                                       outline)
+                latest[0] = trial_step(H, g, mu, blocks, nc, at, bool(lam))
             return latest[0][0]
 
         def trial(delta: np.ndarray):
             _, X_new, e1n, e2n, g_new, o_new = latest[0]
             latest[0] = []  # a rejected step: the next solve computes its own
             try:
-                cam_new = cam.stepped(delta[:nc]) if nc else cam
+                cam_new = cam.stepped(delta[:nc])
             except InputError:
                 return None
             dp = delta[nc:]
@@ -253,11 +235,10 @@ class _Solver:
         that moved recomputed (one compiled call, :func:`candidefit.fit.kernels.rematch_contour`;
         the outline projected by the last accepted step, else now). Returns whether any moved."""
         setup, corr = self.setup, self.corr
-        idx, ov, E, allowed, _, _ = setup.contour_candidates
-        if idx.size == 0:
+        if self.contour is None:
             return False
         x2 = self._x2 if self._x2 is not None else projected_outline(setup, self.camera, self.p)[4]
-        moved = rematch_contour(self.contour, x2, E, allowed, ov, idx, corr.i0, corr.i1, corr.t, self._free_basis,
+        moved = rematch_contour(self.contour, x2, (corr.i0, corr.i1, corr.t), self._free_basis,
                                 self.p[setup.free], self.points())
         self._x2 = None
         if not moved.size:
@@ -265,13 +246,3 @@ class _Solver:
         if self.has_fixed:
             self.X[moved] += self.fixed_offset(corr.i0[moved], corr.i1[moved], corr.t[moved, None])
         return True
-
-    # the camera step -----------------------------------------------------------------------
-    def camera_step(self) -> None:
-        """Re-estimate the camera from the current ``v̂_I`` (the camera step of the paper's
-        alternation, :meth:`Camera.reestimated <candidefit.geometry.cameras.Camera.reestimated>`:
-        the normalised DLT for the projective camera, damped Gauss–Newton steps in the camera
-        parameters otherwise), kept only if it does not raise the landmark error."""
-        new = self.camera.reestimated(self.X, self.f)
-        if new is not self.camera and self.landmark_cost(new) <= self.landmark_cost():
-            self.camera, self._x2 = new, None
