@@ -235,22 +235,12 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     Returns
     -------
     dict
-        ``faces``, ``seed``, ``landmarks``, ``threads``, ``repeat``, ``load_average`` (1, 5, 15 min, at
-        the start); ``pinned_cpu`` (the CPU the single fits and eos ran pinned to: :func:`one_cpu`;
-        None: not pinned); ``methods`` (name → ``{"cpu_ms_median", "cpu_ms_p90", "wall_ms_median",
-        "wall_ms_p90", "ms_median", "ms_p90", "mse_px2_mean", "e_flip_mean"}``, where
-        ``ms_median``/``ms_p90`` repeat the CPU figures for compatibility); ``proposed_ms_median``
-        (CPU, DLT-S-lambda), ``proposed_wall_ms_median`` (wall, DLT-S-lambda), ``reference_ms_median``
-        (CPU, A6-WP); ``proposed_fixed_contour`` (the same figures of DLT-S-lambda with
-        ``contour='fixed'``, when DLT-S-lambda is run) and its ``proposed_fixed_contour_ms_median``;
-        ``pose_ms_median`` (CPU, the head pose alone: ``FitResult.pose_dict()``) and
-        ``fit_and_pose_ms_median`` (CPU, DLT-S-lambda's fit and its pose), both :func:`_timed_pose`,
-        None when DLT-S-lambda is not run; ``fit_many_faces_per_s``, ``fit_many_startup_s``,
-        ``fit_many_cpu_ms_per_face`` (each ``{"1": ..., "2": ...}``, :func:`fit_many_throughput`,
-        DLT-S-lambda) and ``fit_many_faces``;
-        ``eos`` figures of :func:`run_eos_on_faces` (``eos_ms_median``, ``eos_no_contour_ms_median``
-        CPU, ...; None without eos), ``eos_faces``, ``eos_ratio`` (eos default / DLT-S-lambda, CPU
-        medians) and ``eos_no_contour_ratio`` (eos without its contour / DLT-S-lambda with the contour fixed).
+        The settings and load average; per method ``cpu_ms_median``, ``cpu_ms_p90``,
+        ``wall_ms_median``, ``wall_ms_p90``, ``ms_median``/``ms_p90`` (the CPU figures again),
+        ``mse_px2_mean``, ``e_flip_mean``; the DLT-S-lambda (``proposed_*``, also with
+        ``contour='fixed'``) and A6-WP (``reference_ms_median``) medians; the head pose's
+        (:func:`_timed_pose`); ``fit_many_*`` (:func:`fit_many_throughput`); eos's
+        (:func:`run_eos_on_faces`, None without eos) and its ratios to DLT-S-lambda.
     """
     from threadpoolctl import threadpool_limits
 

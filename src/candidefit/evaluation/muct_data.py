@@ -216,41 +216,9 @@ def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarra
     return pts, None
 
 
-def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
-              warn: Callable[[str], None] | None = None) -> MuctData:
-    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``).
-
-    Every row that cannot be a face is skipped with one warning line
-    ``FILE:LINE: skipping row (NAME): reason`` and listed in :attr:`MuctData.skipped`: a row
-    with a missing (or extra) column, a coordinate that is not a number, a point outside the
-    480 × 640 image, a name that does not follow ``iSSSLC-GX``, a name seen before, or fewer
-    than ``min_pairs`` available points among the scheme's pairs. An ``ir`` row that is not the
-    mirror of its ``i`` row (:data:`MIRROR_TOLERANCE_PX`) is kept, with one warning line.
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        Default :func:`default_muct_path`.
-    scheme : LandmarkScheme, optional
-        Whose pairs count for ``min_pairs`` (default :func:`candidefit.fit.schemes.muct68`).
-    min_pairs : int
-        Fewest available paired points a face needs (6: the DLT camera's minimum).
-    warn : callable(str), optional
-        Receives each warning line (default :func:`warnings.warn`).
-
-    Returns
-    -------
-    MuctData
-
-    Raises
-    ------
-    InputError
-        Naming the file (and line): unreadable or empty file, a header without ``name`` or one
-        of the 136 coordinate columns, or no face at all.
-    """
-    path = Path(path) if path is not None else default_muct_path()
-    scheme = scheme if scheme is not None else muct68()
-    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+def _muct_rows(path: Path):
+    """The CSV reader of a MUCT file after its header, the header and its column of each name;
+    InputError naming the file for an unreadable, empty or incomplete header."""
     data = read_regular_file(path, LANDMARK_MAX_BYTES, "MUCT landmark")  # no FIFO, device, huge file
     try:
         text = data.decode("utf-8-sig")
@@ -267,60 +235,91 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     if missing:
         raise InputError(f"MUCT header lacks the column(s) {', '.join(missing[:4])}"
                          f"{' …' if len(missing) > 4 else ''} (expected name,tag,x00,y00,…,x67,y67)", path, 1)
+    return rows, header, col
+
+
+def _row_face(cells: list[str], line: int, header: list[str], col: dict[str, int], seen: dict[str, int],
+              scheme: LandmarkScheme, min_pairs: int) -> tuple[MuctFace | None, str | None, str | None]:
+    """``(face, name, None)`` of a data row, or ``(None, name, reason)`` when it gives no face."""
+    name = cells[col["name"]].strip() if col["name"] < len(cells) else None
+    if len(cells) != len(header) or name is None:  # (no name: too few columns)
+        return None, name, f"{len(cells)} columns, the header has {len(header)}"
+    info = parse_muct_name(name)
+    if info is None:
+        return None, name, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"
+    if name in seen:
+        return None, name, f"the name was already given on line {seen[name]}"
+    pts, why = _row_landmarks(cells, col)
+    if pts is None:
+        return None, name, why
+    tok = cells[col["tag"]].strip() if "tag" in col else ""
+    try:
+        tag = int(tok) if tok else 0
+    except ValueError:
+        return None, name, f"tag {tok!r} is not an integer"
+    paired = np.asarray(scheme.point_indices)
+    n_avail = int(np.all(np.isfinite(pts[paired]), axis=1).sum())
+    if n_avail < min_pairs:
+        return None, name, (f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
+                            f"available, at least {min_pairs} are needed")
+    pts.setflags(write=False)
+    return MuctFace(name, info, line, tag, pts), name, None
+
+
+def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
+              warn: Callable[[str], None] | None = None) -> MuctData:
+    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``).
+
+    Every row that cannot be a face (a missing or extra column, a coordinate that is not a
+    number or lies outside the 480 × 640 image, a name that does not follow ``iSSSLC-GX`` or was
+    seen before, fewer than ``min_pairs`` available points among ``scheme``'s pairs) is skipped
+    with one warning line ``FILE:LINE: skipping row (NAME): reason`` (to ``warn``, default
+    :func:`warnings.warn`) and listed in :attr:`MuctData.skipped`. An ``ir`` row that is not the
+    mirror of its ``i`` row (:data:`MIRROR_TOLERANCE_PX`) is kept, with one warning line.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        Default :func:`default_muct_path`.
+    scheme : LandmarkScheme, optional
+        Default :func:`candidefit.fit.schemes.muct68`.
+
+    Raises
+    ------
+    InputError
+        Naming the file (and line): unreadable or empty file, a header without ``name`` or one
+        of the 136 coordinate columns, or no face at all.
+    """
+    path = Path(path) if path is not None else default_muct_path()
+    scheme = scheme if scheme is not None else muct68()
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    rows, header, col = _muct_rows(path)
     faces: list[MuctFace] = []
     skipped: list[SkippedRow] = []
     seen: dict[str, int] = {}
-    paired = np.asarray(scheme.point_indices)
 
     def skip(line, name, reason):
         s = SkippedRow(str(path), line, name, reason)
         skipped.append(s)
         warn(str(s))
 
-    line = 1
     while True:
         try:
             cells = next(rows)
         except StopIteration:
             break
         except csv.Error as exc:
-            line = rows.line_num
-            skip(line, None, f"malformed CSV: {exc}")
+            skip(rows.line_num, None, f"malformed CSV: {exc}")
             continue
         line = rows.line_num
         if not cells or all(not c.strip() for c in cells):
             continue
-        name = cells[col["name"]].strip() if col["name"] < len(cells) else None
-        if len(cells) != len(header) or name is None:  # (no name: too few columns)
-            skip(line, name, f"{len(cells)} columns, the header has {len(header)}")
-            continue
-        info = parse_muct_name(name)
-        if info is None:
-            skip(line, name, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)")
-            continue
-        if name in seen:
-            skip(line, name, f"the name was already given on line {seen[name]}")
-            continue
-        pts, why = _row_landmarks(cells, col)
-        if pts is None:
+        face, name, why = _row_face(cells, line, header, col, seen, scheme, min_pairs)
+        if face is None:
             skip(line, name, why)
             continue
-        tag = 0
-        if "tag" in col:
-            tok = cells[col["tag"]].strip()
-            try:
-                tag = int(tok) if tok else 0
-            except ValueError:
-                skip(line, name, f"tag {tok!r} is not an integer")
-                continue
-        n_avail = int(np.all(np.isfinite(pts[paired]), axis=1).sum())
-        if n_avail < min_pairs:
-            skip(line, name, f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
-                             f"available, at least {min_pairs} are needed")
-            continue
-        seen[name] = line
-        pts.setflags(write=False)
-        faces.append(MuctFace(name, info, line, tag, pts))
+        seen[face.name] = line
+        faces.append(face)
     if not faces:
         raise InputError("no usable face in the MUCT landmark file", path)
     _check_mirrors(faces, path, warn)

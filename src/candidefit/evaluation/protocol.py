@@ -217,6 +217,21 @@ class EvaluationConfig:
         if self.data == "real" and self.landmarks != "ibug68":
             raise InputError("landmarks all needs synthetic data (the .pts annotations have 68 points)",
                              param="landmarks")
+        self._check_weights()
+        check_jobs(self.jobs)  # the one check of jobs (candidefit.util.workers)
+        names = checked_variants(self.variants)
+        images = self.images
+        if self.data == "real":
+            images = Path(images) if images is not None else default_images_dir()
+            if not images.is_dir():
+                raise InputError("images: not a directory", images, param="images")
+        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
+        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
+                       noise_px=float(self.noise_px))
+
+    def _check_weights(self) -> None:
+        """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
         for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
@@ -230,17 +245,6 @@ class EvaluationConfig:
         for v in self.noise_sweep:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
-        check_jobs(self.jobs)  # the one check of jobs (candidefit.util.workers)
-        names = checked_variants(self.variants)
-        images = self.images
-        if self.data == "real":
-            images = Path(images) if images is not None else default_images_dir()
-            if not images.is_dir():
-                raise InputError("images: not a directory", images, param="images")
-        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
-        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
-                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
-                       noise_px=float(self.noise_px))
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
@@ -450,46 +454,13 @@ def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
     return photos
 
 
-def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
-               warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder: the ``annotated`` group, then the ``dlib`` group.
+def _real_detector(detector, warn):
+    """The detector of :func:`real_faces` (``"auto"``: dlib's) and whether images can be read;
+    None, with one warning line, when dlib or OpenCV is missing."""
+    from importlib.util import find_spec
 
-    Every photo of the folder (:func:`folder_photos`) is read (sorted by name). Its ``.pts``
-    annotation, if there is one, gives a face of group ``annotated`` named by the file
-    (``einstein.jpg``); every face the detector finds that ``fit --all-faces`` would fit (score
-    at least :data:`candidefit.photo.detect.MIN_SCORE_DEFAULT`,
-    :func:`candidefit.photo.detect.select_faces`) gives a face of group ``dlib`` named
-    ``einstein.jpg#0``, ``#1``, ... (fit's pick first, then largest box first).
-
-    Parameters
-    ----------
-    images : Path
-        The folder.
-    scheme : LandmarkScheme
-        The 68-point iBUG scheme (annotations and detections are iBUG-68).
-    detector : LandmarkDetector, "auto" or None
-        "auto": one :class:`candidefit.photo.detect.DlibDetector` (default upsampling); None: no
-        ``dlib`` group.
-    warn : callable(str), optional
-        Receives one line per skipped file (unreadable image), one for the files that are not
-        photos (:func:`folder_photos`) and one if the ``dlib`` group is skipped because
-        dlib/OpenCV are not installed (default :func:`warnings.warn`).
-
-    Returns
-    -------
-    list of RealFace
-
-    Raises
-    ------
-    InputError
-        A malformed ``.pts`` (from :func:`candidefit.io.landmarks.read_landmarks`), or no annotated photo.
-    """
-    import warnings
-
-    from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detect import INSTALL_HINT
 
-    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if detector == "auto":
         try:
             from candidefit.photo.detect import DlibDetector
@@ -498,15 +469,36 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
         except InputError as exc:
             warn(f"dlib group skipped: {exc}")
             detector = None
-    from importlib.util import find_spec
-
-    from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
-    from candidefit.photo.imaging import read_image
-
     can_read = find_spec("cv2") is not None  # without OpenCV: annotations only, no image sizes
     if detector is not None and not can_read:
         warn(f"dlib group skipped: reading images needs OpenCV: {INSTALL_HINT}")
         detector = None
+    return detector, can_read
+
+
+def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
+               warn: Callable[[str], None] | None = None) -> list[RealFace]:
+    """The real faces of a folder's photos (:func:`folder_photos`, by name): the ``annotated``
+    group (a photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face
+    ``fit --all-faces`` would fit, named ``einstein.jpg#0``, ``#1``, ...).
+
+    ``detector``: "auto" (dlib), a LandmarkDetector, or None (no ``dlib`` group). ``warn``
+    (default :func:`warnings.warn`) receives one line per skipped file and one if the ``dlib``
+    group is skipped.
+
+    Raises
+    ------
+    InputError
+        A malformed ``.pts``, or no annotated photo.
+    """
+    import warnings
+
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
+    from candidefit.photo.imaging import read_image
+
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    detector, can_read = _real_detector(detector, warn)
     annotated, detected = [], []
     for img in folder_photos(Path(images), warn):
         pts = img.with_suffix(".pts")
@@ -527,9 +519,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
             except InputError as exc:
                 warn(f"no dlib faces from {img}: {exc.message}")
                 found = []
-            for k, det in enumerate(found):
-                detected.append(RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size,
-                                         "dlib", str(img)))
+            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib", str(img))
+                         for k, det in enumerate(found)]
     if not annotated:
         raise InputError("images: no annotated photo in the folder (an image with its .pts annotation beside it)",
                          images, param="images")

@@ -319,35 +319,14 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _normal_equations(lin, pts, f, nc, lam, e1, e2, prior):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The Gauss–Newton normal equations of Eq. 10 linearised at the current state:
-    ``H = JᵀJ``, ``g = Jᵀr`` over the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``)
-    plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals in the parameter columns (its per-triangle
-    sparsity :class:`TriangleColumns`; skipped when ``λ = 0``).
+    """The Gauss–Newton normal equations of Eq. 10 at the current state: ``H = JᵀJ``, ``g = Jᵀr``
+    of the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``, the first ``nc`` camera
+    columns; 0: the camera is held) plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals
+    (:class:`PriorArrays` ``prior`` at the edges ``e1, e2``; skipped when ``λ = 0``).
 
-    Parameters
-    ----------
-    lin : (x, Jx, Jc)
-        The camera's linearisation at the model points (``Camera.linearize``): projections
-        (n, 2), ``∂x/∂X`` (n, 2, 3) and ``∂x/∂(camera parameters)`` (n, 2, C); the first ``nc``
-        columns of Jc are used.
-    pts : Points
-        The model points' basis ``B`` in the free parameters and its nonzero columns (X unused).
-    f : ndarray (n, 2)
-        The feature points.
-    nc : int
-        Camera columns first (0: the camera is held).
-    lam : float
-        The prior weight ``λ``.
-    e1, e2 : ndarray (T, 3)
-        The deformed triangles' edges.
-    prior : PriorArrays
-
-    Returns
-    -------
-    H : ndarray (nc + F, nc + F)
-    g : ndarray (nc + F,)
-    cost : float
-        ``‖r‖²`` of the landmarks.
+    ``lin`` is the camera's ``linearize`` at the model points ``(x (n, 2), ∂x/∂X (n, 2, 3),
+    ∂x/∂c (n, 2, C))``, ``pts`` the :class:`Points` (X unused). Returns ``H (N, N), g (N,)`` and
+    the landmarks' ``‖r‖²``.
     """
     x, Jx, Jc = lin
     _, B, rcols, rn = pts

@@ -724,41 +724,42 @@ def _csv_edge(cells: list[str], cols: _SchemeColumns, v: int, contour: bool, n_v
     return v2, t
 
 
+def _scheme_row(cells: list[str], cols, n_vertices: int, used: set, path: Path,
+                lineno: int) -> tuple[int, bool, tuple[int, int, float] | None]:
+    """One data row of a scheme CSV: its point, contour flag and ``(vertex, edge_vertex, t)``
+    (None: a point without a vertex); InputError naming the file and line."""
+    p = _int_cell(cells[cols.point], "point", path, lineno)
+    if p < 0:
+        raise InputError(f"negative point index {p}", path, lineno)
+    c = False
+    if cols.contour is not None:
+        val = cells[cols.contour].lower()
+        if val not in _TRUE | _FALSE:
+            raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cols.contour])}", path, lineno)
+        c = val in _TRUE
+    if not cells[cols.vertex]:  # a point without a vertex: its name and the point count only
+        if c or any(cells[k] for k in (cols.edge_vertex, cols.edge_t) if k is not None):
+            raise InputError("a point without a vertex cannot be a contour point or have an edge_vertex",
+                             path, lineno)
+        return p, c, None
+    v = _csv_vertex(cells[cols.vertex], "vertex", n_vertices, used, path, lineno)
+    return p, c, (v, *_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
+
+
 def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
-    """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``.
+    """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``
+    (or ``ibug68_index_0based,candide3_vertex``; :func:`write_scheme_csv` writes it).
 
-    The header of ``../shared/landmarks/ibug68_to_candide3.csv``
-    (``ibug68_index_0based,candide3_vertex``) is accepted too. Lines starting with ``#`` and
-    blank lines are skipped. ``contour`` is 0/1 (or true/false, yes/no). ``edge_vertex`` and
-    ``edge_t`` (both or neither) put a pair between its vertex and a second one, at
-    ``(1 − t)·v[vertex] + t·v[edge_vertex]`` (:attr:`LandmarkScheme.edge_t`; both cells empty:
-    at its vertex). ``name`` names the points (:attr:`LandmarkScheme.point_names`; a point
-    without a row is named ``''``). A row with an empty ``vertex`` is a point without a vertex
-    (it counts towards ``n_points`` and carries its name). :func:`write_scheme_csv` writes this
-    form.
-
-    Parameters
-    ----------
-    path : str or Path
-    model : CandideModel, optional
-        Vertices are checked against it (in range and used by a triangle); the default model
-        is loaded if omitted.
-    n_points : int, optional
-        Points per landmark file; default ``max(point) + 1``, or 68 if the header is the
-        ``ibug68_...`` one.
-
-    Returns
-    -------
-    LandmarkScheme
-        Named after the file's stem.
+    ``#`` lines and blank lines are skipped; ``contour`` is 0/1 (true/false, yes/no);
+    ``edge_vertex`` and ``edge_t`` (both or neither) put a pair at ``(1 − t)·v[vertex] +
+    t·v[edge_vertex]``; an empty ``vertex`` is a point without a vertex. ``model`` (default: the
+    default model) checks the vertices; ``n_points`` defaults to ``max(point) + 1`` (68 for the
+    ``ibug68_...`` header). The scheme is named after the file's stem.
 
     Raises
     ------
     InputError
-        Naming the file and line: unreadable or empty file, bad header, wrong column count,
-        non-integer, negative point, vertex or edge_vertex out of range or unused, edge_vertex
-        equal to the vertex, edge_t not a number in [0, 1] (or not 0 on a contour point),
-        duplicate point.
+        Naming the file and line, for any bad cell, row or header.
     """
     path = Path(path)
     text, _ = _read_text(path, "scheme")
@@ -766,18 +767,14 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         from candidefit.model.lookup import load_model
 
         model = load_model()
-    n_vertices = model.n_vertices
     used = set(np.asarray(model.used_vertices).tolist())
     rows = iter(_csv_rows(text, path))
     first = next(rows, None)
     if first is None:
         raise InputError("empty scheme file", path)
     cols = _scheme_header([c.strip() for c in first[1]], path, first[0])
-    header, pc, vc, cc = cols.header, cols.point, cols.vertex, cols.contour
-    points: list[int] = []
-    vertices: list[int] = []
-    contour: list[bool] = []
-    edges: list[tuple[int, float]] = []
+    header = cols.header
+    pairs: list[tuple] = []  # (point, vertex, contour, edge_vertex, t)
     names: dict[int, str] = {}
     seen: dict[int, int] = {}  # point -> the line it is on
     for lineno, row in rows:
@@ -785,43 +782,28 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         if len(cells) != len(header):
             raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
                              path, lineno)
-        p = _int_cell(cells[pc], "point", path, lineno)
-        if p < 0:
-            raise InputError(f"negative point index {p}", path, lineno)
+        p, c, pair = _scheme_row(cells, cols, model.n_vertices, used, path, lineno)
         if p in seen:
             raise InputError(f"point {p} listed twice (first on line {seen[p]})", path, lineno)
         seen[p] = lineno
         if cols.name is not None:
             names[p] = cells[cols.name]
-        c = False
-        if cc is not None:
-            val = cells[cc].lower()
-            if val not in _TRUE | _FALSE:
-                raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cc])}", path, lineno)
-            c = val in _TRUE
-        if not cells[vc]:  # a point without a vertex: its name and the point count only
-            if c or any(cells[k] for k in (cols.edge_vertex, cols.edge_t) if k is not None):
-                raise InputError("a point without a vertex cannot be a contour point or have an edge_vertex",
-                                 path, lineno)
-            continue
-        v = _csv_vertex(cells[vc], "vertex", n_vertices, used, path, lineno)
-        edges.append(_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
-        points.append(p)
-        vertices.append(v)
-        contour.append(c)
-    if not points:
+        if pair is not None:
+            pairs.append((p, pair[0], c, pair[1], pair[2]))
+    if not pairs:
         raise InputError("scheme file has a header but no pairs", path)
     top = max(seen)
+    ibug = header[cols.point] == "ibug68_index_0based"
     if n_points is None:
-        n_points = 68 if header[pc] == "ibug68_index_0based" and top < 68 else top + 1
+        n_points = 68 if ibug and top < 68 else top + 1
     elif top >= n_points:
         raise InputError(f"point {top} out of range for {n_points} points", path, seen[top])
     point_names: tuple[str, ...] | None = None
     if cols.name is not None:
         point_names = tuple(names.get(k, "") for k in range(n_points))
-    elif n_points == 68 and header[pc] == "ibug68_index_0based":
+    elif n_points == 68 and ibug:
         point_names = IBUG68_NAMES
-    v2, t = zip(*edges, strict=True)
+    points, vertices, contour, v2, t = zip(*pairs, strict=True)
     return LandmarkScheme(path.stem, n_points, points, vertices, contour, point_names, v2, t)
 
 
