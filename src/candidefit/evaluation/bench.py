@@ -52,10 +52,6 @@ def median_p90(values) -> tuple[float, float]:
     ----------
     values : sequence of float
         At least one value.
-
-    Returns
-    -------
-    median, p90 : float
     """
     v = sorted(float(x) for x in values)
     if not v:
@@ -68,7 +64,6 @@ def _timed_ms(fn, repeat: int):
 
     Returns
     -------
-    cpu_ms, wall_ms : float
     out
         The last call's result.
     """
@@ -86,11 +81,6 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
     """``n`` seeded synthetic faces of the evaluation protocol (:mod:`candidefit.evaluation.synthetic`,
     default :class:`~candidefit.evaluation.synthetic.SyntheticConfig`): iBUG-68 landmarks (68, 2) of
     fold-free random expressions in random poses, 640 x 480, with ``noise_px`` Gaussian noise.
-
-    Returns
-    -------
-    scheme : LandmarkScheme
-    faces : list of ndarray (68, 2)
     """
     scheme = get_scheme("ibug68", model)
     faces = generate_faces(model, scheme, n, seed)
@@ -107,9 +97,6 @@ def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces
 
     Parameters
     ----------
-    model : CandideModel
-    scheme : LandmarkScheme
-    faces : list of ndarray (68, 2)
     jobs : sequence of int
         Worker counts.
     n_faces : int
@@ -216,7 +203,6 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
 
     Parameters
     ----------
-    model : CandideModel
     n, seed : int
         Number of synthetic faces and their seed.
     methods : list of str, optional
@@ -379,7 +365,6 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
 
     Parameters
     ----------
-    model : CandideModel
     eos_dir : Path
         The Surrey Face Model files.
     images_dir : Path
@@ -433,7 +418,6 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
 
     Parameters
     ----------
-    model : CandideModel
     video : str or Path
         A video file OpenCV reads.
     detector : str

@@ -51,14 +51,6 @@ _FLIP_X = np.array([-1.0, 1.0, 1.0])
 def head_pose(result) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of ``result.pose_dict()`` (computed where the fit made the
     result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose.
-
-    Parameters
-    ----------
-    result : FitResult
-
-    Returns
-    -------
-    (float, float, float)
     """
     pose = result.pose_dict()
     if pose is None:
@@ -79,7 +71,6 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
 
     Parameters
     ----------
-    model : CandideModel
     tol : float
         Position tolerance, model units.
 
@@ -216,13 +207,8 @@ def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
 
     Parameters
     ----------
-    model : CandideModel
     rtol : float
         Largest difference of the fields, relative to the unit's largest displacement.
-
-    Returns
-    -------
-    UnitMirror
 
     Raises
     ------
@@ -245,12 +231,6 @@ def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
 
 def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray, np.ndarray]:
     """The parameters of the mirror image: ``p′[partner[j]] = sign[j]·p[j]``.
-
-    Parameters
-    ----------
-    shape : array_like (K_s,) or (B, K_s)
-    animation : array_like (K_a,) or (B, K_a)
-    mirror : UnitMirror
 
     Returns
     -------

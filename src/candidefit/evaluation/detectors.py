@@ -55,7 +55,6 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
     ----------
     images : Path
         Folder of photos (``.pts`` annotations beside some).
-    model : CandideModel
     detectors : tuple of str
         Names for :func:`candidefit.photo.detectors.make_detector`.
     warn : callable(str), optional

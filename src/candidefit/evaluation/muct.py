@@ -212,8 +212,6 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
     ----------
     records : sequence of FitRecord
         With the pose and parameters (``with_params``).
-    config : EvaluationConfig
-    model : CandideModel
     info : dict
         ``path``, ``skipped`` (warning lines), ``protocol`` (names of the paper-protocol faces
         among those run), ``rows``.

@@ -131,8 +131,6 @@ class MuctFace:
 
     Attributes
     ----------
-    name : str
-    info : MuctName
     line : int
         1-based line of the CSV file.
     tag : int
@@ -361,10 +359,6 @@ def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
         Pixels (NaN for unavailable points stays NaN).
     width : int
         Image width in pixels.
-
-    Returns
-    -------
-    ndarray, same shape
     """
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.shape[-2:] != (_N_POINTS, 2):
@@ -394,16 +388,11 @@ def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None =
 
     Parameters
     ----------
-    faces : iterable of MuctFace
     subset : {'all', 'frontal'}
         ``frontal``: camera ``a``, not mirrored (500 faces of the shared file).
     n : int, optional
         Keep the first ``n`` in that order (so a small run keeps each face's mirror and its
         other cameras together).
-
-    Returns
-    -------
-    list of MuctFace
     """
     if subset not in MUCT_SUBSETS:
         raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
@@ -419,11 +408,6 @@ def paper_protocol_faces(faces: Iterable[MuctFace], n: int = PAPER_PROTOCOL_FACE
     points available; of each, the face of its first session letter. (The paper does not say
     which 104 frontal faces it used; this choice is deterministic, counts no person twice, and
     uses only complete annotations, as the paper's 49 points are always given.)
-
-    Parameters
-    ----------
-    faces : iterable of MuctFace
-    n : int
 
     Returns
     -------

@@ -279,7 +279,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
 
     Parameters
     ----------
-    model : CandideModel, optional
     configs : sequence of StudyConfig, optional
         Default :func:`study_configs`.
     subject_step : int
@@ -290,7 +289,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
         Worker processes (one configuration each at a time).
     muct_path : path, optional
         Default ``../shared/muct/muct68.csv``.
-    progress : callable(done, total), optional
     frontal : int
         Number of frontal faces (the paper's protocol: 104).
 

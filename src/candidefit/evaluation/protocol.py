@@ -148,17 +148,14 @@ class EvaluationConfig:
 
     Attributes
     ----------
-    data : {'synthetic', 'real'}
     trials : int
         Number of synthetic faces (ignored for real data).
-    seed : int
     noise_px : float
         Pixel noise σ of the synthetic feature points (main table).
     landmarks : {'ibug68', 'all'}
         The landmark scheme (real data: ibug68 only, the ``.pts`` files' 68 points).
     lambda_t, lambda_c : float
         Prior weight and correlation threshold of the main table.
-    variants : tuple of str
     jobs : int
         Worker processes (1: in this process).
     images : Path, optional
@@ -169,7 +166,6 @@ class EvaluationConfig:
         dynamic contour; ``vertices``: at their fixed vertices, fitted with the fixed contour).
     sweeps : bool
         Run the λ_t, λ_c and noise sweeps.
-    lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
     detect : bool
         Real data: add the ``dlib`` group (every face dlib detects in every image).
     muct : Path, optional
@@ -626,7 +622,6 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
 
     Parameters
     ----------
-    config : EvaluationConfig
     model : CandideModel, optional
         Default :func:`candidefit.model.lookup.load_model`.
     progress : callable(done, total), optional
@@ -637,10 +632,6 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     warn : callable(str), optional
         Also receives each warning line (skipped files, skipped ``dlib`` group); the lines are
         in ``summary["warnings"]`` either way.
-
-    Returns
-    -------
-    EvaluationResult
     """
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()

@@ -410,7 +410,6 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
 
     Parameters
     ----------
-    result : EvaluationResult
     out_dir : path
         Created if missing.
     command : str, optional

@@ -175,7 +175,6 @@ class SyntheticFace:
         Standard-normal noise; the feature points at noise σ are ``clean_points + σ·pattern``.
     noise_px : float
         The face's default noise level σ.
-    image_size : (int, int)
     resamples : int
         Folded draws that were thrown away before this one.
     jaw : {'silhouette', 'vertices'}
@@ -221,7 +220,6 @@ def max_displacement(units: np.ndarray, n_vertices: int) -> np.ndarray:
     ----------
     units : ndarray (3N, K)
         ``S`` or ``A`` (rows interleaved by vertex).
-    n_vertices : int
 
     Returns
     -------
@@ -238,8 +236,6 @@ def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: i
 
     Parameters
     ----------
-    model : CandideModel
-    which : {'shape', 'animation'}
     amplitude : float
         Largest displacement considered (model units).
     steps : int
@@ -297,10 +293,8 @@ class SyntheticGenerator:
 
     Parameters
     ----------
-    model : CandideModel
     scheme : LandmarkScheme
         Which vertices become feature points, in which order.
-    config : SyntheticConfig, optional
 
     Raises
     ------
@@ -405,10 +399,6 @@ class SyntheticGenerator:
         first_index : int
             :attr:`SyntheticFace.index` of the first face; the others follow.
 
-        Returns
-        -------
-        list of SyntheticFace
-
         Raises
         ------
         InputError
@@ -476,18 +466,12 @@ def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: Syn
 
     Parameters
     ----------
-    model : CandideModel
     scheme : LandmarkScheme
         Which vertices become feature points, in which order.
     seed : int, SeedSequence or Generator
         The face's random stream.
-    config : SyntheticConfig, optional
     index : int
         Stored in the face (its position in a batch).
-
-    Returns
-    -------
-    SyntheticFace
 
     Raises
     ------

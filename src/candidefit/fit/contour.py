@@ -108,7 +108,6 @@ def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray
 
     Parameters
     ----------
-    setup : FitSetup
     camera
         Projects model points (N, 3) to pixels.
     p : ndarray (K,)

@@ -699,12 +699,6 @@ class _Prepared:
         ----------
         f : ndarray (n, 2)
             The feature points used (``landmarks[point_indices]``).
-        image_size : (int, int) or None
-        out : _Outcome
-
-        Returns
-        -------
-        FitResult
         """
         ks, p, mse = self.setup.n_shape, out.p, out.mse
         parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields)

@@ -150,12 +150,6 @@ def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np
     de1, de2 : ndarray (K, T, 3)
         Change of the triangle edges per unit of each parameter
         (:attr:`candidefit.fit.prior.TopologyPrior.de1`).
-    free : ndarray of int (F,)
-    tri : ndarray of int (T_f,)
-
-    Returns
-    -------
-    TriangleColumns
     """
     d = np.concatenate([de1[free][:, tri], de2[free][:, tri]], axis=2)  # (F, T_f, 6)
     nz = np.any(d != 0.0, axis=2).T  # (T_f, F)
@@ -191,13 +185,6 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
     ----------
     e1, e2 : ndarray (T, 3)
         Edges of the deformed triangles.
-    n_bar : ndarray (T, 3)
-    w : ndarray (T,)
-    w_h, cos0 : float
-
-    Returns
-    -------
-    float
     """
     n = np.empty(3)
     total = 0.0
@@ -224,14 +211,6 @@ def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_ke
     ----------
     e1, e2 : ndarray (T, 3)
         Edges of the deformed triangles.
-    n_bar : ndarray (T, 3)
-
-    Returns
-    -------
-    g : float
-    e_flip : int
-    e_flipw : float
-    n_folded : int
     """
     g = 0.0
     flips = 0
@@ -408,11 +387,8 @@ def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (te
 
     Parameters
     ----------
-    H : ndarray (N, N)
-    g : ndarray (N,)
     cols, ptr : ndarray of int
         Block ``b`` is ``cols[ptr[b]:ptr[b + 1]]``.
-    mu : float
 
     Returns
     -------
@@ -475,10 +451,6 @@ def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/
     ----------
     p, ridge, target : ndarray (F,)
         The free parameters, their ridge weights ``ρ`` and the values ``t`` they are pulled to.
-
-    Returns
-    -------
-    float
     """
     v = 0.0
     for j in range(p.shape[0]):
@@ -496,9 +468,6 @@ def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cov
 
     Parameters
     ----------
-    H : ndarray (nc + F, nc + F)
-    g : ndarray (nc + F,)
-    nc : int
     p, ridge, target : ndarray (F,)
         As :func:`shape_ridge_value`.
 
@@ -525,14 +494,8 @@ def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - comp
 
     Parameters
     ----------
-    e1_bar, e2_bar : ndarray (T, 3)
     tri, ptr, cols, de
         :class:`TriangleColumns` (``cols`` index ``p``).
-    p : ndarray (K,)
-
-    Returns
-    -------
-    e1, e2 : ndarray (T, 3)
     """
     e1 = e1_bar.copy()
     e2 = e2_bar.copy()
@@ -564,19 +527,13 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
 
     Parameters
     ----------
-    pts : Points
-    dp : ndarray (F,)
-    e1, e2 : ndarray (T, 3)
-    prior : PriorArrays
     with_prior : bool
         Whether to evaluate the prior (else 0 is returned for it).
 
     Returns
     -------
-    X_new : ndarray (n, 3)
-    e1_new, e2_new : ndarray (T, 3)
-    g : float
-        :func:`prior_value` at the new edges.
+    X_new, e1_new, e2_new, g
+        The model points (n, 3), the edges (T, 3) and :func:`prior_value` at the new edges.
     """
     X, B, rcols, rn = pts
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
@@ -617,14 +574,6 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
 def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each vertex's nonzero basis columns, ``(ptr, cols)``: vertex ``i``'s are
     ``cols[ptr[i]:ptr[i + 1]]`` (increasing), the columns ``j`` with ``basis[i, :, j] ≠ 0``.
-
-    Parameters
-    ----------
-    basis : ndarray (N, 3, K)
-
-    Returns
-    -------
-    ptr, cols : ndarray of int
     """
     nz = np.any(basis != 0.0, axis=1)  # (N, K)
     ptr = np.zeros(nz.shape[0] + 1, dtype=np.int64)
@@ -642,12 +591,8 @@ def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compil
 
     Parameters
     ----------
-    rows : ndarray of int
-    i0, i1 : ndarray of int (n,)
-    t : ndarray (n,)
     vb : VertexBasis
         The vertices and the basis columns of ``p``.
-    p : ndarray (F,)
     pts : Points
         Written: ``X, Bf = pts.X, pts.B`` and the columns ``rcols, rn`` at ``rows``.
     """

@@ -72,7 +72,6 @@ class Method:
 
     Attributes
     ----------
-    name : str
     camera : {'projective', 'pinhole', 'weak'}
         The method's camera (A/A6 report the weak-perspective camera of their linear fit).
     subsets : bool
@@ -312,7 +311,6 @@ def merge_options(options: FitOptions | None = None, overrides: dict | None = No
 
     Parameters
     ----------
-    options : FitOptions, optional
     overrides : dict, optional
         Field names of :class:`FitOptions` and their values.
 

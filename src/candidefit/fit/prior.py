@@ -51,11 +51,6 @@ def _edges(vertices: np.ndarray, triangles: np.ndarray):
 def triangle_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Unit normals ``n(T_k) = (e1 × e2)/‖e1 × e2‖`` of every triangle.
 
-    Parameters
-    ----------
-    vertices : ndarray, shape (N, 3) or (B, N, 3)
-    triangles : ndarray of int, shape (T, 3)
-
     Returns
     -------
     ndarray, shape (T, 3) or (B, T, 3)
@@ -106,7 +101,6 @@ class TopologyPrior:
 
     Attributes
     ----------
-    triangles : ndarray (T, 3)
     n_bar : ndarray (T, 3)
         Neutral unit normals ``n(T̄_k)``.
     e1_bar, e2_bar : ndarray (T, 3)

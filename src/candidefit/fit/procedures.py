@@ -56,13 +56,10 @@ class Problem:
 
     Attributes
     ----------
-    setup : FitSetup
     f : ndarray (n, 2)
         The feature points with model vertices, pixels.
-    options : FitOptions
     kind : {'projective', 'pinhole', 'weak'}
         The camera of the fit.
-    image_size : (int, int) or None
     p0 : ndarray (K,)
         The start parameters ``[s; a]`` (zeros, a fixed shape, or a warm start's).
     camera0 : camera or None
@@ -107,8 +104,6 @@ class FitState:
         The feature points' model points as mesh positions (vertex pairs and weights).
     history : list of float
         The cost after every iteration, the start first.
-    iterations : int
-    converged : bool
     lambda_used : float
         The prior weight the state was fitted with (after the λ_t continuation).
     """
@@ -317,10 +312,6 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
         Their image points, pixels.
     start : WeakPerspectiveCamera, optional
         The camera to refine (default: :func:`candidefit.geometry.estimate_weak_perspective`).
-
-    Returns
-    -------
-    WeakPerspectiveCamera
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
     flat, ptr = block_columns([np.arange(0)], cam.n_params)

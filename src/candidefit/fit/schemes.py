@@ -196,14 +196,6 @@ class LandmarkScheme:
     def pair_rows(self, M: np.ndarray) -> np.ndarray:
         """``M_I`` of the pairs: the rows of a (3N x K) unit matrix (``S`` or ``A``) that move each
         pair's model point, ``(1 − t)·M_a + t·M_b`` (3 rows per pair, x, y, z).
-
-        Parameters
-        ----------
-        M : ndarray (3N, K)
-
-        Returns
-        -------
-        ndarray (3P, K)
         """
         M3 = np.asarray(M, dtype=np.float64).reshape(-1, 3, np.shape(M)[1])  # (N, 3, K)
         t = self.edge_t[:, None, None]
@@ -343,10 +335,6 @@ class LandmarkScheme:
         ----------
         other : LandmarkScheme
             The scheme to compare with (anything else: False).
-
-        Returns
-        -------
-        bool
         """
         return isinstance(other, LandmarkScheme) and (self is other or self.fingerprint == other.fingerprint)
 
@@ -594,10 +582,6 @@ def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarr
     gives the iBUG points and the Face Mesh points that mark the same vertex (for the landmark
     error of a Face Mesh detection against an iBUG annotation).
 
-    Parameters
-    ----------
-    a, b : LandmarkScheme
-
     Returns
     -------
     points_a, points_b : ndarray of int, shape (K,)
@@ -614,10 +598,6 @@ def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarr
 
 def all_vertices(model) -> LandmarkScheme:
     """Every used vertex of ``model`` is a feature point: point ``i`` <-> ``used_vertices[i]``.
-
-    Parameters
-    ----------
-    model : CandideModel
 
     Returns
     -------
@@ -815,14 +795,6 @@ def scheme_csv_text(scheme: LandmarkScheme) -> str:
     (``edge_vertex``/``edge_t`` empty for a pair at its vertex; ``edge_t`` with all its digits),
     then the points without a vertex (empty ``vertex``), so that ``n_points`` and every point
     name are kept.
-
-    Parameters
-    ----------
-    scheme : LandmarkScheme
-
-    Returns
-    -------
-    str
     """
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
@@ -845,11 +817,6 @@ def scheme_csv_text(scheme: LandmarkScheme) -> str:
 def write_scheme_csv(scheme: LandmarkScheme, path) -> Path:
     """Write :func:`scheme_csv_text` to ``path`` atomically (``--scheme FILE`` and
     :func:`get_scheme` read it back; name the file ``{scheme.name}.csv`` to keep the name).
-
-    Parameters
-    ----------
-    scheme : LandmarkScheme
-    path : str or Path
 
     Returns
     -------
@@ -896,11 +863,6 @@ def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:
     A model file can be a valid ``.wfm`` and still not be CANDIDE-3 (fewer vertices than the
     scheme's table names, or no mesh around them); fitting it would index past its vertices
     or find no triangle for the prior and the jaw-line contour.
-
-    Parameters
-    ----------
-    scheme : LandmarkScheme
-    model : CandideModel
 
     Raises
     ------

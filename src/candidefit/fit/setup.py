@@ -33,11 +33,8 @@ class FitSetup:
 
     Attributes
     ----------
-    model, scheme, method
     basis : ndarray (N, 3, K)
         ``[S | A]`` reshaped per vertex; parameter vector ``p = [s; a]`` (K = 14 + 65).
-    prior : TopologyPrior
-    shape_split, animation_split : SubsetSplit
     blocks : tuple of ndarray
         Parameter indices (into ``p``) estimated together, in order.
     free : ndarray
@@ -213,15 +210,6 @@ def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
     """Blocks of columns as :func:`candidefit.fit.kernels.block_gauss_seidel` takes them: the
     ``nc`` camera columns and then ``nc + b`` for each block ``b``, concatenated (``cols``), block
     ``k`` being ``cols[ptr[k]:ptr[k + 1]]``.
-
-    Parameters
-    ----------
-    blocks : sequence of ndarray of int
-    nc : int
-
-    Returns
-    -------
-    cols, ptr : ndarray of int
     """
     parts = [np.concatenate([np.arange(nc), nc + np.asarray(b, dtype=np.int64)]) for b in blocks]
     ptr = np.zeros(len(parts) + 1, dtype=np.int64)

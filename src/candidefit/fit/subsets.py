@@ -38,14 +38,6 @@ LAMBDA_C_DEFAULT = 0.3
 def check_lambda_c(lambda_c) -> float:
     """``λ_c`` as a float in (0, 1] (the one validation of the correlation threshold).
 
-    Parameters
-    ----------
-    lambda_c : real number
-
-    Returns
-    -------
-    float
-
     Raises
     ------
     InputError
@@ -145,7 +137,6 @@ class SubsetSplit:
         The subsets ``U_k`` (unit indices into the whole matrix).
     correlation : ndarray
         ``C`` over the estimable columns (in the order of ``estimable``).
-    lambda_c : float
     restricted : bool
         True if the correlation was computed over the rows of ``I`` only.
     """
@@ -194,10 +185,6 @@ def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAM
         The rows of the feature points when they are not all at vertices (points between two
         vertices: :meth:`candidefit.fit.schemes.LandmarkScheme.pair_rows`); default
         ``restrict_rows(M, vertex_indices)``.
-
-    Returns
-    -------
-    SubsetSplit
     """
     if M_I is None:
         M_I = restrict_rows(M, vertex_indices)
