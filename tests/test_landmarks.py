@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from candidefit.errors import InputError
+from candidefit.fit.scheme_csv import read_scheme_csv, scheme_csv_text, write_scheme_csv
 from candidefit.fit.schemes import (
     IBUG49_FROM_IBUG68,
     IBUG68_NAMES,
@@ -22,9 +23,6 @@ from candidefit.fit.schemes import (
     ibug49,
     ibug68,
     muct68,
-    read_scheme_csv,
-    scheme_csv_text,
-    write_scheme_csv,
 )
 from candidefit.io.landmarks import (
     format_pts,

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from candidefit.errors import InputError
-from candidefit.fit.schemes import read_scheme_csv
+from candidefit.fit.scheme_csv import read_scheme_csv
 from candidefit.io.landmarks import read_landmarks
 
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True,

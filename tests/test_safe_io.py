@@ -13,7 +13,7 @@ import pytest
 
 from candidefit.errors import InputError
 from candidefit.evaluation.muct_data import read_muct
-from candidefit.fit.schemes import read_scheme_csv
+from candidefit.fit.scheme_csv import read_scheme_csv
 from candidefit.io.landmarks import read_landmarks
 from candidefit.model.lookup import install_model
 from candidefit.model.wfm import read_wfm

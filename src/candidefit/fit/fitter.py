@@ -1,10 +1,6 @@
-"""The estimator of Eq. 10 as an object: :class:`Fitter` validates its options and scheme and
-precomputes the :class:`~candidefit.fit.setup.FitSetup` once, then fits any number of faces.
-
-Every fit runs one skeleton: validate the input -> prepare the :class:`Problem` (start
-parameters, start camera, prior weight) -> run the method's procedure
-(:data:`candidefit.fit.procedures.PROCEDURES`, ``Method.procedure``) -> build the
-:class:`~candidefit.fit.result.FitResult` (:func:`_build_result`).
+"""The estimator of Eq. 10 as an object: a :class:`Fitter` validates its options and scheme and
+precomputes the :class:`~candidefit.fit.setup.FitSetup` once, then fits any number of faces
+(validate -> :class:`Problem` -> the method's procedure -> :class:`FitResult`).
 """
 
 from __future__ import annotations
@@ -210,13 +206,11 @@ SETUP_CACHE_SIZE = 8
 @functools.lru_cache(maxsize=SETUP_CACHE_SIZE)
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                           fix_shape: bool) -> _Prepared:
-    """The :class:`~candidefit.fit.setup.FitSetup` (:func:`~candidefit.fit.setup.prepare`) and
-    what every fit with it shares (:class:`_Prepared`), kept for the :data:`SETUP_CACHE_SIZE`
-    most recently used arguments: a Fitter made for one call (:func:`~candidefit.fit.fitting.fit_landmarks`
-    in a loop) reuses the precomputation of an equal one. Keyed by content: a model and a scheme
-    hash and compare by their ``fingerprint``, the validated (frozen) options by their fields.
-    Both are immutable precomputation (frozen, read-only arrays; the setup's memos, e.g.
-    ``block_columns``, are functions of it), so sharing them gives the same fits as a fresh one."""
+    """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
+    (:class:`_Prepared`), cached for the :data:`SETUP_CACHE_SIZE` most recently used arguments
+    (keyed by content: model and scheme by ``fingerprint``, the frozen options by their fields;
+    all of it immutable, so a shared one fits as a fresh one).
+    """
     return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape))
 
 
@@ -233,21 +227,17 @@ def _thread_controller(n_modules: int):
 class Fitter:
     """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10).
 
-    The options and the scheme are validated, and the :class:`~candidefit.fit.setup.FitSetup`
-    (subsets ``U_k``, the prior's edge derivatives, the contour candidates) computed, once, when
-    the Fitter is made; a fixed-shape setup when the first fit with ``fixed_shape`` needs it. The
-    setups are shared with other Fitters of an equal model, scheme and options
-    (:func:`shared_setup`, a bounded cache keyed by content), so that making a Fitter per fit
-    costs little more than the fit.
+    The options and scheme are validated and the setup (subsets ``U_k``, prior, contour
+    candidates) computed once, when the Fitter is made (shared with equal Fitters:
+    :func:`shared_precomputation`).
 
     Parameters
     ----------
     model : CandideModel, optional
         Default: :func:`candidefit.model.lookup.load_model`.
     scheme : str or LandmarkScheme
-        ``ibug68``, ``ibug49``, ``all``, a CSV path, or a scheme object.
+        A scheme name, a CSV path, or a scheme object.
     options : FitOptions, optional
-        Method and parameters.
     experiment : Experiment, optional
         Research settings of the evaluation's studies (not user options).
     **overrides
@@ -284,11 +274,9 @@ class Fitter:
         return state
 
     def _one_blas_thread(self):
-        """A context holding BLAS to one thread during a fit, whoever calls it: the fit's matrices
-        are small, and threads only add overhead and contention between worker processes. Only
-        the libraries not at one thread already are set, and set back afterwards (1-4 µs a fit;
-        threadpoolctl's own ``limit`` context takes 11; the controller is made again only after
-        an import, :func:`_thread_controller`)."""
+        """A context holding BLAS to one thread during a fit (the matrices are small; threads only
+        add overhead), setting back what it changed.
+        """
         return _OneThread(_thread_controller(len(sys.modules)).lib_controllers)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
@@ -306,31 +294,8 @@ class Fitter:
     # ------------------------------------------------------------------------------------------
     def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: InitialPoint | None = None,
             fixed_shape=None) -> FitResult:
-        """Fit one face (Eq. 10 with the Fitter's method).
-
-        Parameters
-        ----------
-        landmarks : array_like (M, 2)
-            Feature points in pixels, in the order of the scheme (M = ``scheme.n_points``);
-            NaN where a point is missing (allowed where the scheme has no model vertex).
-        image_size : (width, height), optional
-            Needed for the pinhole camera's default principal point; validated if given.
-        initial : FitResult, optional
-            Warm start (e.g. the previous video frame): its parameters, and its camera when it
-            is of the same kind, are the starting point.
-        fixed_shape : array_like (14,), optional
-            Hold the shape parameters at these values and estimate only pose and action
-            parameters.
-
-        Returns
-        -------
-        FitResult
-            See :func:`candidefit.fit.fitting.fit_landmarks`.
-
-        Raises
-        ------
-        InputError
-            Naming the argument (see :func:`candidefit.fit.fitting.fit_landmarks`).
+        """Fit one face (Eq. 10 with the Fitter's method); arguments, result and errors as
+        :func:`candidefit.fit.fitting.fit_landmarks`.
         """
         t_start = time.perf_counter()
         prep, posed = self._problem(landmarks, image_size, initial, fixed_shape)
@@ -339,31 +304,9 @@ class Fitter:
         return prep.result(posed.problem.f, outcome.image_size, outcome)
 
     def start_workers(self, jobs: int) -> WorkerPool:
-        """Start ``jobs`` worker processes that this Fitter holds for :meth:`fit_many` until
-        :meth:`close` (a pool it held before is closed first).
-
-        The start-up is paid here, not by each ``fit_many``: one fit in this process (so the
-        forked workers inherit the loaded compiled kernels), the fork, then one fit in every
-        worker (its first-touch copies of memory). The warm-up face is the mean face seen from
-        the front; a scheme whose points cannot be fitted that way is simply not warmed up.
-
-        Parameters
-        ----------
-        jobs : int
-            Worker processes (>= 1; 1 keeps this process free while they fit).
-
-        Returns
-        -------
-        WorkerPool
-            The held workers; a context manager whose exit closes them
-            (``with fitter.start_workers(2): ...``).
-
-        Raises
-        ------
-        InputError
-            ``jobs`` is not a whole number >= 1.
-        CandidefitError
-            A worker died or did not start.
+        """Start ``jobs`` worker processes held for :meth:`fit_many` until :meth:`close` (a context
+        manager: ``with fitter.start_workers(2): ...``); each is warmed up with one fit of the mean
+        face. InputError for a bad ``jobs``, CandidefitError when a worker dies or does not start.
         """
         from candidefit.util.workers import WorkerPool, check_jobs
 
@@ -386,35 +329,13 @@ class Fitter:
         self.close()
 
     def fit_many(self, batch: Iterable, jobs: int | None = None) -> list[FitResult]:
-        """Fit many faces, in worker processes (one BLAS thread each): the ones this Fitter
-        holds (:meth:`start_workers`), else ``jobs`` workers started for this call.
+        """Fit many faces (landmark arrays, or ``(landmarks, image_size)`` tuples) in worker
+        processes: the held ones (:meth:`start_workers`), else ``jobs`` started for this call (1 or
+        None without held workers: this process).
 
-        Each worker holds this Fitter (its setup is not made again) and fits chunks of
-        consecutive faces; it sends back only the arrays and numbers of each fit, from which the
-        results are made here, in input order. The results are those of ``fit`` (and the same
-        for any ``jobs``, bit for bit, but for ``diagnostics.time_s``). After a worker died or
-        an interrupt, the held workers are gone (closed) and later calls start their own.
-
-        Parameters
-        ----------
-        batch : iterable
-            Landmark arrays (M, 2), or ``(landmarks, image_size)`` tuples.
-        jobs : int, optional
-            Worker processes. None (default): the held workers, or this process when there are
-            none; the held workers' number: those; 1: this process; other numbers: workers
-            started for this call and stopped after it.
-
-        Returns
-        -------
-        list of FitResult
-            In the order of ``batch``; the same as ``[fit(x) for x in batch]``.
-
-        Raises
-        ------
-        InputError
-            ``jobs`` is not a whole number >= 1, or a face's input is bad (the first).
-        CandidefitError
-            A worker process died.
+        Returns the results in input order, those of ``[fit(x) for x in batch]`` for any ``jobs`` (but
+        ``time_s``); raises the first bad input's InputError, or CandidefitError when a worker died
+        (the held workers are then closed).
         """
         from candidefit.util.workers import WorkerPool, check_jobs, chunk_size_for
 

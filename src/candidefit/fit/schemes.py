@@ -1,28 +1,15 @@
-"""Landmark schemes (feature point <-> CANDIDE-3 vertex) and landmark file readers.
+"""Landmark schemes: which feature point corresponds to which CANDIDE-3 vertex.
 
-A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al.: the pairs (feature point ``i``,
-CANDIDE-3 vertex ``v_i``) whose 2D positions ``f_i`` the fit matches with the projected vertices.
-Built-in schemes are :func:`ibug68` (the 68-point iBUG / 300-W markup), :func:`ibug49` (its 49
-inner points, the MUCT/300-W subset used in the paper), :func:`muct68` (the first 68 points of the
-MUCT markup, the paper's data set), :func:`mediapipe468` / :func:`mediapipe478` (MediaPipe Face
-Mesh, without / with the irises) and :func:`all_vertices` (every used vertex is a feature point,
-for synthetic data). :meth:`LandmarkScheme.restricted` drops the pairs of unavailable points (a
-per-face sub-scheme). :func:`get_scheme` also reads a scheme from a CSV file
-(:func:`read_scheme_csv`); :func:`write_scheme_csv` writes any scheme in that form.
-
-Landmark files are read by :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and written by
-:func:`write_pts`; every malformed file raises :class:`~candidefit.errors.InputError` naming the
-file and the line. See ``docs/landmarks.md`` for the correspondence table and why each pair is
-what it is.
-
-Model coordinates: x to the face's left (viewer's right), y up, z toward the viewer. iBUG "right"
-means the subject's right, so the subject's right eye (points 36-41) has negative model x.
+A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al. Built in: :func:`ibug68`,
+:func:`ibug49` (its 49 inner points, the paper's), :func:`muct68`, :func:`mediapipe468` /
+:func:`mediapipe478` (Face Mesh without / with irises) and :func:`all_vertices` (synthetic
+data); :func:`get_scheme` also reads CSV files (:mod:`candidefit.fit.scheme_csv`).
+docs/landmarks.md gives each table and why each pair is what it is. Model coordinates: x to the
+face's left (viewer's right), y up, z toward the viewer; iBUG "right" is the subject's right.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
@@ -33,7 +20,6 @@ from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
 from candidefit.model.candide import fingerprint_of
-from candidefit.util.text import _csv_rows, _int_cell, _number, _read_text, _show
 
 __all__ = [
     "LandmarkScheme",
@@ -45,9 +31,6 @@ __all__ = [
     "shared_vertex_points",
     "all_vertices",
     "get_scheme",
-    "read_scheme_csv",
-    "scheme_csv_text",
-    "write_scheme_csv",
     "SCHEME_NAMES",
     "IBUG68_NAMES",
     "IBUG49_FROM_IBUG68",
@@ -97,32 +80,14 @@ class LandmarkScheme:
     def __init__(self, name: str, n_points: int, point_indices: ArrayLike, vertex_indices: ArrayLike,
                  contour: ArrayLike | None = None, point_names: Iterable[str] | None = None,
                  edge_vertices: ArrayLike | None = None, edge_t: ArrayLike | None = None) -> None:
-        """Check and store the pairs (as read-only arrays).
-
-        Parameters
-        ----------
-        name : str
-            :attr:`name`.
-        n_points : int
-            :attr:`n_points`, positive.
-        point_indices, vertex_indices : array_like of int, shape (P,)
-            :attr:`point_indices` (unique, in ``0..n_points-1``) and :attr:`vertex_indices`
-            (non-negative).
-        contour : array_like of bool, shape (P,), optional
-            :attr:`contour`; default: no contour point.
-        point_names : iterable of str, optional
-            :attr:`point_names`, ``n_points`` of them.
-        edge_vertices, edge_t : array_like, shape (P,), optional
-            :attr:`edge_vertices` (non-negative) and :attr:`edge_t` (in ``[0, 1]``), both or
-            neither; default: every pair at its vertex. A contour pair must be at its vertex
-            (the dynamic contour moves it along the outline).
+        """Check and store the pairs (as read-only arrays); the arguments are the attributes
+        (``contour`` default: none; ``edge_vertices`` and ``edge_t`` both or neither, default: every
+        pair at its vertex, a contour pair always at its vertex).
 
         Raises
         ------
         ValueError
-            Naming the scheme: lengths differ, ``n_points`` not positive, a point index out of
-            range or listed twice, a negative vertex index, a wrong number of point names, or
-            an edge weight outside ``[0, 1]`` or on a contour pair.
+            Naming the scheme, for inconsistent lengths or indices, names or edge weights.
         """
         p = np.array(point_indices, dtype=np.int64).reshape(-1)
         v = np.array(vertex_indices, dtype=np.int64).reshape(-1)
@@ -177,17 +142,8 @@ class LandmarkScheme:
         return bool(np.any(self.edge_t != 0.0))
 
     def pair_points(self, vertices: np.ndarray) -> np.ndarray:
-        """The model point of every pair, ``(1 − t)·v_a + t·v_b``, for the mesh ``vertices``.
-
-        Parameters
-        ----------
-        vertices : ndarray, shape (N, D) or (B, N, D)
-            E.g. the deformed model ``v̂`` (Eq. 1) or its projection.
-
-        Returns
-        -------
-        ndarray, shape (P, D) or (B, P, D)
-            In pair order; ``vertices[..., vertex_indices, :]`` when every pair is at its vertex.
+        """The model point of every pair, ``(1 − t)·v_a + t·v_b``, of ``vertices`` (N, D) or (B, N, D)
+        (e.g. ``v̂`` or its projection); (P, D) or (B, P, D), in pair order.
         """
         v = np.asarray(vertices, dtype=np.float64)
         t = self.edge_t[:, None]
@@ -211,24 +167,8 @@ class LandmarkScheme:
         return len(self)
 
     def select(self, landmarks):
-        """The feature points of the scheme's pairs and their vertices.
-
-        Parameters
-        ----------
-        landmarks : array_like, shape (n_points, D) or (B, n_points, D)
-            All points of one landmark file (or a batch of them).
-
-        Returns
-        -------
-        f : ndarray, shape (P, D) or (B, P, D)
-            ``landmarks`` at :attr:`point_indices`, in pair order.
-        vertex_indices : ndarray of int, shape (P,)
-            The CANDIDE-3 vertex of each row of ``f``.
-
-        Raises
-        ------
-        InputError
-            If ``landmarks`` does not hold ``n_points`` points.
+        """``(landmarks[..., point_indices, :], vertex_indices)``: the feature points of the pairs (in
+        pair order) and their vertices; InputError if ``landmarks`` does not hold ``n_points`` points.
         """
         lm = np.asarray(landmarks, dtype=np.float64)
         if lm.ndim < 2 or lm.shape[-2] != self.n_points:
@@ -244,22 +184,8 @@ class LandmarkScheme:
                               self.edge_vertices[keep], self.edge_t[keep])
 
     def restricted(self, available) -> LandmarkScheme:
-        """The same scheme without the pairs whose feature point is unavailable.
-
-        A per-face sub-scheme: a MUCT point at ``0,0`` (occluded, out of view) has no position,
-        so its pair leaves the set ``I`` for that face (and the estimable parameters and the
-        subsets ``U_k`` are those of the remaining pairs).
-
-        Parameters
-        ----------
-        available : array_like of bool, shape (n_points,)
-            True for the points the face has.
-
-        Returns
-        -------
-        LandmarkScheme
-            ``self`` when every paired point is available; else the same name, ``n_points``
-            and point names, with the unavailable points' pairs removed.
+        """The scheme without the pairs whose point is not ``available`` (bool, ``n_points``): a
+        per-face sub-scheme (a MUCT point at ``0,0`` has no position); ``self`` when all are.
         """
         ok = np.asarray(available, dtype=bool).reshape(-1)
         if ok.size != self.n_points:
@@ -306,20 +232,8 @@ class LandmarkScheme:
 
     @cached_property
     def fingerprint(self) -> str:
-        """The scheme's identity: SHA-256 over its :attr:`name`, :attr:`n_points`, the pairs
-        (:attr:`point_indices`, :attr:`vertex_indices`, and :attr:`edge_vertices` / :attr:`edge_t`
-        when a pair lies between two vertices), :attr:`contour` and :attr:`point_names`
-        (:func:`~candidefit.model.candide.fingerprint_of`).
-
-        The name counts: it is what results and messages call the scheme, and a scheme has no
-        "where it came from" to leave out (unlike a model's path), so two schemes are equal
-        exactly when every field is (as :meth:`equals` always compared). ``==`` and ``hash``
-        are defined by it.
-
-        Returns
-        -------
-        str
-            64 hexadecimal digits (computed once; the arrays are read-only).
+        """SHA-256 of the name, size, pairs (with the edge pairs' second vertex and weight), contour
+        flags and point names (64 hex digits): ``==`` and ``hash`` are defined by it.
         """
         arrays = [np.array([self.n_points]), self.point_indices, self.vertex_indices,
                   np.asarray(self.contour, dtype=bool)]
@@ -328,14 +242,7 @@ class LandmarkScheme:
         return fingerprint_of(arrays, ((self.name,), self.point_names))
 
     def equals(self, other: LandmarkScheme) -> bool:
-        """True if both schemes have the same name, size, pairs, contour flags and point names
-        (the same :attr:`fingerprint`).
-
-        Parameters
-        ----------
-        other : LandmarkScheme
-            The scheme to compare with (anything else: False).
-        """
+        """Whether ``other`` is a scheme with the same :attr:`fingerprint`."""
         return isinstance(other, LandmarkScheme) and (self is other or self.fingerprint == other.fingerprint)
 
     def __eq__(self, other: object) -> bool:
@@ -402,27 +309,13 @@ _JAW = range(17)
 
 
 def ibug68() -> LandmarkScheme:
-    """The 68-point iBUG / 300-W scheme (0-based indices) paired with CANDIDE-3 vertices.
-
-    Returns
-    -------
-    LandmarkScheme
-        50 pairs, 9 of them jaw-line (contour) points.
-    """
+    """The 68-point iBUG / 300-W scheme: 50 pairs, 9 of them jaw-line (contour) points."""
     p, v = np.array(_IBUG68_PAIRS, dtype=np.int64).T
     return LandmarkScheme("ibug68", 68, p, v, np.isin(p, _JAW), IBUG68_NAMES)
 
 
 def ibug49() -> LandmarkScheme:
-    """The 49 inner iBUG points (no jaw line, no inner mouth corners 60 and 64).
-
-    Point ``j`` of a 49-point file is iBUG point ``IBUG49_FROM_IBUG68[j]``.
-
-    Returns
-    -------
-    LandmarkScheme
-        39 pairs, none of them contour points.
-    """
+    """The 49 inner iBUG points (point ``j`` is iBUG point ``IBUG49_FROM_IBUG68[j]``): 39 pairs, no contour."""
     full = ibug68()
     to49 = {b: j for j, b in enumerate(IBUG49_FROM_IBUG68)}
     keep = np.array([int(p) in to49 for p in full.point_indices])
@@ -497,13 +390,8 @@ _MUCT68_EDGES: dict[int, tuple[int, float]] = {
 
 
 def muct68() -> LandmarkScheme:
-    """The first 68 points of the MUCT markup (0-based) paired with CANDIDE-3 vertices.
-
-    Returns
-    -------
-    LandmarkScheme
-        47 pairs, 9 of them face-outline (contour) points; 10 of them (eye corners, nostrils,
-        the lips' side points) lie between their vertex and a second one (:attr:`LandmarkScheme.edge_t`).
+    """The first 68 MUCT points: 47 pairs, 9 contour points, 10 between two vertices (eye corners,
+    nostrils, the lips' side points; :attr:`LandmarkScheme.edge_t`).
     """
     p, v = np.array(_MUCT68_PAIRS, dtype=np.int64).T
     v2 = np.array([_MUCT68_EDGES.get(int(q), (int(w), 0.0))[0] for q, w in zip(p, v, strict=True)], dtype=np.int64)
@@ -554,39 +442,18 @@ def _mediapipe(n_points: int) -> LandmarkScheme:
 
 
 def mediapipe478() -> LandmarkScheme:
-    """MediaPipe Face Mesh with irises (478 points, ``refine_landmarks=True``) paired with CANDIDE-3.
-
-    Returns
-    -------
-    LandmarkScheme
-        85 pairs: 7 jaw-outline (contour) pairs and 2 iris pairs (an eyeball vertex each).
-    """
+    """Face Mesh with irises (478 points): 85 pairs, 7 contour pairs, 2 iris pairs (an eyeball vertex each)."""
     return _mediapipe(478)
 
 
 def mediapipe468() -> LandmarkScheme:
-    """MediaPipe Face Mesh without irises (468 points): :func:`mediapipe478` less the iris pairs.
-
-    Returns
-    -------
-    LandmarkScheme
-        83 pairs, 7 of them contour pairs; the eyeball vertices are unobserved.
-    """
+    """Face Mesh without irises (468 points): 83 pairs, 7 contour pairs, the eyeballs unobserved."""
     return _mediapipe(468)
 
 
 def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarray, np.ndarray]:
-    """The feature points of two schemes that are paired with the same CANDIDE-3 vertex.
-
-    E.g. the iBUG-equivalent points of Face Mesh: ``shared_vertex_points(ibug68(), mediapipe478())``
-    gives the iBUG points and the Face Mesh points that mark the same vertex (for the landmark
-    error of a Face Mesh detection against an iBUG annotation).
-
-    Returns
-    -------
-    points_a, points_b : ndarray of int, shape (K,)
-        Point ``points_a[k]`` of ``a`` and point ``points_b[k]`` of ``b`` share a vertex; in the
-        order of ``a``'s pairs.
+    """``(points_a, points_b)``: the points of ``a`` and of ``b`` paired with the same vertex, in
+    the order of ``a``'s pairs (e.g. the iBUG-equivalent Face Mesh points).
     """
     of_b = {int(v): int(p) for p, v in zip(b.point_indices, b.vertex_indices, strict=True)}
     hits = [(int(p), of_b[int(v)]) for p, v in zip(a.point_indices, a.vertex_indices, strict=True)
@@ -597,17 +464,8 @@ def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarr
 
 
 def all_vertices(model) -> LandmarkScheme:
-    """Every used vertex of ``model`` is a feature point: point ``i`` <-> ``used_vertices[i]``.
-
-    Returns
-    -------
-    LandmarkScheme
-        ``n_points`` = number of used vertices (104 for CANDIDE-3), no contour points.
-
-    Raises
-    ------
-    InputError
-        Naming the model file, if it has no triangles (no used vertex).
+    """Every used vertex of ``model`` as a feature point (104 for CANDIDE-3, no contour points);
+    InputError naming the model file if it has no triangles.
     """
     used = np.asarray(model.used_vertices, dtype=np.int64)
     if not used.size:
@@ -619,236 +477,22 @@ def all_vertices(model) -> LandmarkScheme:
 
 SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478", "all")
 
-_POINT_COLS = ("point", "ibug68_index_0based")
-_VERTEX_COLS = ("vertex", "candide3_vertex")
-_TRUE = {"1", "true", "yes", "y", "t"}
-_FALSE = {"0", "false", "no", "n", "f", ""}
-
-
-#: The optional columns of a scheme CSV file besides ``contour``: a pair's second vertex and
-#: its weight ``t`` (:attr:`LandmarkScheme.edge_vertices`, :attr:`LandmarkScheme.edge_t`), and
-#: the point's name (:attr:`LandmarkScheme.point_names`).
-_EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL = "edge_vertex", "edge_t", "name"
-
-
-@dataclass(frozen=True)
-class _SchemeColumns:
-    """The columns of a scheme CSV file (indices into a row; None: not in the file)."""
-
-    header: list[str]
-    point: int
-    vertex: int
-    contour: int | None
-    edge_vertex: int | None
-    edge_t: int | None
-    name: int | None
-
-
-def _scheme_header(cells: list[str], path: Path, lineno: int) -> _SchemeColumns:
-    """The columns of a scheme CSV file from its header; InputError naming the file and line if
-    the point or vertex column is missing, or only one of ``edge_vertex`` and ``edge_t`` is given."""
-    header = [c.lower() for c in cells]
-    pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
-    vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
-
-    def col(name: str) -> int | None:
-        return header.index(name) if name in header else None
-
-    if pc is None or vc is None:
-        raise InputError("scheme CSV header must name the columns 'point,vertex' "
-                         f"(optionally ',contour,edge_vertex,edge_t,name'), found {_show(','.join(cells))}",
-                         path, lineno)
-    ec, tc = col(_EDGE_VERTEX_COL), col(_EDGE_T_COL)
-    if (ec is None) != (tc is None):
-        raise InputError("scheme CSV header must name both 'edge_vertex' and 'edge_t' (the second vertex of a "
-                         f"pair and its weight t) or neither, found {_show(','.join(cells))}", path, lineno)
-    return _SchemeColumns(header, pc, vc, col("contour"), ec, tc, col(_NAME_COL))
-
-
-def _csv_vertex(cell: str, what: str, n_vertices: int, used: set, path: Path, lineno: int) -> int:
-    """A vertex cell as a vertex the model's triangles use; InputError naming the file and line."""
-    v = _int_cell(cell, what, path, lineno)
-    if not 0 <= v < n_vertices:
-        raise InputError(f"{what} {v} out of range 0..{n_vertices - 1}", path, lineno)
-    if v not in used:
-        raise InputError(f"{what} {v} is used by no triangle of the model (a duplicate position); "
-                         "pair the point with the vertex the mesh uses", path, lineno)
-    return v
-
-
-def _csv_edge(cells: list[str], cols: _SchemeColumns, v: int, contour: bool, n_vertices: int, used: set,
-              path: Path, lineno: int) -> tuple[int, float]:
-    """The second vertex and weight ``t`` of a pair (``(v, 0.0)``: at its vertex, both cells
-    empty); InputError naming the file and line for one cell without the other, an unknown
-    vertex, a second vertex equal to the first, ``t`` outside [0, 1], or a contour pair off its
-    vertex."""
-    if cols.edge_vertex is None or cols.edge_t is None:
-        return v, 0.0
-    ec, tc = cells[cols.edge_vertex], cells[cols.edge_t]
-    if not ec and not tc:
-        return v, 0.0
-    if not ec or not tc:
-        raise InputError("edge_vertex and edge_t must both be given (a point between two vertices) "
-                         "or both be empty (a point at its vertex)", path, lineno)
-    v2 = _csv_vertex(ec, "edge_vertex", n_vertices, used, path, lineno)
-    if v2 == v:
-        raise InputError(f"edge_vertex {v2} is the pair's vertex itself; give another vertex (or leave "
-                         "edge_vertex and edge_t empty)", path, lineno)
-    t = _number(tc, path, lineno, "edge_t")
-    if not 0.0 <= t <= 1.0:
-        raise InputError(f"edge_t must be in [0, 1] (0: at the vertex, 1: at edge_vertex), found {_show(tc)}",
-                         path, lineno)
-    if contour and t != 0.0:
-        raise InputError("a contour point must sit at its vertex (edge_t 0): the dynamic contour moves it "
-                         "along the outline", path, lineno)
-    return v2, t
-
-
-def _scheme_row(cells: list[str], cols, n_vertices: int, used: set, path: Path,
-                lineno: int) -> tuple[int, bool, tuple[int, int, float] | None]:
-    """One data row of a scheme CSV: its point, contour flag and ``(vertex, edge_vertex, t)``
-    (None: a point without a vertex); InputError naming the file and line."""
-    p = _int_cell(cells[cols.point], "point", path, lineno)
-    if p < 0:
-        raise InputError(f"negative point index {p}", path, lineno)
-    c = False
-    if cols.contour is not None:
-        val = cells[cols.contour].lower()
-        if val not in _TRUE | _FALSE:
-            raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cols.contour])}", path, lineno)
-        c = val in _TRUE
-    if not cells[cols.vertex]:  # a point without a vertex: its name and the point count only
-        if c or any(cells[k] for k in (cols.edge_vertex, cols.edge_t) if k is not None):
-            raise InputError("a point without a vertex cannot be a contour point or have an edge_vertex",
-                             path, lineno)
-        return p, c, None
-    v = _csv_vertex(cells[cols.vertex], "vertex", n_vertices, used, path, lineno)
-    return p, c, (v, *_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
-
-
-def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
-    """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``
-    (or ``ibug68_index_0based,candide3_vertex``; :func:`write_scheme_csv` writes it).
-
-    ``#`` lines and blank lines are skipped; ``contour`` is 0/1 (true/false, yes/no);
-    ``edge_vertex`` and ``edge_t`` (both or neither) put a pair at ``(1 − t)·v[vertex] +
-    t·v[edge_vertex]``; an empty ``vertex`` is a point without a vertex. ``model`` (default: the
-    default model) checks the vertices; ``n_points`` defaults to ``max(point) + 1`` (68 for the
-    ``ibug68_...`` header). The scheme is named after the file's stem.
-
-    Raises
-    ------
-    InputError
-        Naming the file and line, for any bad cell, row or header.
-    """
-    path = Path(path)
-    text, _ = _read_text(path, "scheme")
-    if model is None:
-        from candidefit.model.lookup import load_model
-
-        model = load_model()
-    used = set(np.asarray(model.used_vertices).tolist())
-    rows = iter(_csv_rows(text, path))
-    first = next(rows, None)
-    if first is None:
-        raise InputError("empty scheme file", path)
-    cols = _scheme_header([c.strip() for c in first[1]], path, first[0])
-    header = cols.header
-    pairs: list[tuple] = []  # (point, vertex, contour, edge_vertex, t)
-    names: dict[int, str] = {}
-    seen: dict[int, int] = {}  # point -> the line it is on
-    for lineno, row in rows:
-        cells = [c.strip() for c in row]
-        if len(cells) != len(header):
-            raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
-                             path, lineno)
-        p, c, pair = _scheme_row(cells, cols, model.n_vertices, used, path, lineno)
-        if p in seen:
-            raise InputError(f"point {p} listed twice (first on line {seen[p]})", path, lineno)
-        seen[p] = lineno
-        if cols.name is not None:
-            names[p] = cells[cols.name]
-        if pair is not None:
-            pairs.append((p, pair[0], c, pair[1], pair[2]))
-    if not pairs:
-        raise InputError("scheme file has a header but no pairs", path)
-    top = max(seen)
-    ibug = header[cols.point] == "ibug68_index_0based"
-    if n_points is None:
-        n_points = 68 if ibug and top < 68 else top + 1
-    elif top >= n_points:
-        raise InputError(f"point {top} out of range for {n_points} points", path, seen[top])
-    point_names: tuple[str, ...] | None = None
-    if cols.name is not None:
-        point_names = tuple(names.get(k, "") for k in range(n_points))
-    elif n_points == 68 and ibug:
-        point_names = IBUG68_NAMES
-    points, vertices, contour, v2, t = zip(*pairs, strict=True)
-    return LandmarkScheme(path.stem, n_points, points, vertices, contour, point_names, v2, t)
-
-
-def scheme_csv_text(scheme: LandmarkScheme) -> str:
-    """The scheme as the CSV text :func:`read_scheme_csv` reads back to an equal scheme (read from
-    a file named ``{scheme.name}.csv``).
-
-    Columns ``point,vertex,contour,edge_vertex,edge_t,name``: the pairs in the scheme's order
-    (``edge_vertex``/``edge_t`` empty for a pair at its vertex; ``edge_t`` with all its digits),
-    then the points without a vertex (empty ``vertex``), so that ``n_points`` and every point
-    name are kept.
-    """
-    out = io.StringIO()
-    w = csv.writer(out, lineterminator="\n")
-    w.writerow(["point", "vertex", "contour", _EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL])
-    names = scheme.point_names
-
-    def name(p: int) -> str:
-        return "" if names is None else names[p]
-
-    for p, v, c, v2, t in zip(scheme.point_indices.tolist(), scheme.vertex_indices.tolist(), scheme.contour.tolist(),
-                              scheme.edge_vertices.tolist(), scheme.edge_t.tolist(), strict=True):
-        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", name(p)])
-    paired = set(scheme.point_indices.tolist())
-    for p in range(scheme.n_points):
-        if p not in paired:
-            w.writerow([p, "", 0, "", "", name(p)])
-    return out.getvalue()
-
-
-def write_scheme_csv(scheme: LandmarkScheme, path) -> Path:
-    """Write :func:`scheme_csv_text` to ``path`` atomically (``--scheme FILE`` and
-    :func:`get_scheme` read it back; name the file ``{scheme.name}.csv`` to keep the name).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        The file cannot be written (naming it).
-    """
-    from candidefit.util.atomic import write_file
-
-    return write_file(path, scheme_csv_text(scheme))
-
-
 def get_scheme(name_or_path, model=None) -> LandmarkScheme:
-    """A landmark scheme by name (``'ibug68'``, ``'ibug49'``, ``'muct68'``, ``'mediapipe468'``,
-    ``'mediapipe478'``, ``'all'``) or CSV file path.
-
-    Parameters
-    ----------
-    name_or_path : str, Path or LandmarkScheme
-        A built-in name (case-insensitive; ``'ibug'``/``'68'`` and ``'49'`` also accepted) or
-        a scheme CSV file (:func:`read_scheme_csv`). A scheme is returned unchanged.
-    model : CandideModel, optional
-        Needed by ``'all'`` and to check a CSV's vertices; the default model is loaded if omitted.
+    """A landmark scheme by name (case-insensitive: ``ibug68``, ``ibug49``, ``muct68``,
+    ``mediapipe468``, ``mediapipe478``, ``all``; ``ibug``/``68``/``49`` too) or CSV path; a scheme
+    is returned unchanged. ``model`` (default: the default model) is needed by ``all`` and checks
+    the vertices (:func:`check_scheme_vertices`).
 
     Raises
     ------
     InputError
         Unknown name (and no such file), or a malformed CSV file (naming the file and line).
+
+    Examples
+    --------
+    >>> s = get_scheme("ibug68")
+    >>> s.n_points, len(s), int(s.contour.sum())
+    (68, 50, 9)
     """
     scheme = _scheme_by_name(name_or_path, model)
     if model is not None:
@@ -857,17 +501,8 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
 
 
 def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:
-    """Refuse a model that lacks a vertex the scheme pairs a feature point with, or whose
-    triangles do not use it.
-
-    A model file can be a valid ``.wfm`` and still not be CANDIDE-3 (fewer vertices than the
-    scheme's table names, or no mesh around them); fitting it would index past its vertices
-    or find no triangle for the prior and the jaw-line contour.
-
-    Raises
-    ------
-    InputError
-        Naming the model file: how many vertices it has, and which vertex the scheme needs.
+    """InputError naming the model file when it lacks a vertex the scheme pairs a point with, or
+    its triangles do not use it (a valid ``.wfm`` that is not CANDIDE-3).
     """
     vi = np.asarray(scheme.vertex_indices)
     where = getattr(model, "path", None)
@@ -910,6 +545,8 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     except (OSError, ValueError):  # ValueError: a NUL byte in the name
         exists = False
     if path.suffix.lower() == ".csv" or exists:
+        from candidefit.fit.scheme_csv import read_scheme_csv
+
         return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
     raise InputError(f"unknown landmark scheme {str(name_or_path)!r}: use one of "
                      f"{', '.join(SCHEME_NAMES)} or a CSV file with header 'point,vertex[,contour]'")
