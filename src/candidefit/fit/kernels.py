@@ -1,27 +1,14 @@
 """Compiled kernels (numba) of the solver's inner loop (Eq. 10): the normal equations of the
-landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value,
-and the dynamic contour's point-to-segment match.
+landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value and
+the dynamic contour's match; the only implementation of these steps.
 
-They are the only implementation of these steps (:mod:`candidefit.fit.solver`,
-:mod:`candidefit.fit.contour` and :class:`candidefit.fit.prior.PriorTerm` call them); the
-prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`, made once per
-:class:`~candidefit.fit.setup.FitSetup`): a triangle's edges depend on 7 of the 65 free
-parameters on average, at most 14, so ``JᵀJ`` of the prior costs ~7²·3 multiply-adds a triangle
-instead of 65²·3. Every kernel is compiled at its first call and cached on disk
-(``cache=True``: next to this file, or in numba's per-user cache directory when the package
-directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it.
-tests/test_kernels.py checks each against its plain (dense, NumPy) formula.
-
-Eq. 1 (``v̂ = v̄ + S·s + A·a``, :func:`candidefit.model.candide.deform` everywhere else) is
-written here a second time, compiled, in :func:`interpolate_rows` and :func:`outline_points`:
-they run inside the solver's step on the few rows that moved (the contour's), over each vertex's
-nonzero basis columns, fused with the step in one compiled call; a call back into NumPy per step
-would cost more than the product itself.
-
-The prior residuals of every :class:`~candidefit.fit.prior.PriorTerm` are one family, per
-triangle ``k`` with unit normal ``n̂_k``: ``w_k·(n̂_k − n̄_k)`` (3 values) and
-``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (1 value); a term gives its ``(w, w_h, cos θ₀)``
-(:attr:`PriorTerm.weights <candidefit.fit.prior.PriorTerm.weights>`).
+The prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`: a
+triangle's edges depend on ~7 of the 65 free parameters). Eq. 1 is written here a second time,
+compiled (:func:`interpolate_rows`, :func:`outline_points`), for the few rows the contour moves
+inside a step. Every prior term's residuals are one family per triangle: ``w_k·(n̂_k − n̄_k)``
+and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (:attr:`PriorTerm.weights
+<candidefit.fit.prior.PriorTerm.weights>`). Kernels are cached on disk (``cache=True``;
+``NUMBA_CACHE_DIR``); tests/test_kernels.py checks each against its plain formula.
 """
 
 from __future__ import annotations
@@ -64,18 +51,9 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class TriangleColumns:
-    """The per-triangle sparsity of the prior's edge derivatives (made once per setup).
-
-    Attributes
-    ----------
-    tri : ndarray of int (T_f,)
-        The triangles the free parameters move.
-    ptr : ndarray of int (T_f + 1,)
-        Triangle ``q``'s entries are ``ptr[q]:ptr[q + 1]`` of ``cols`` and ``de``.
-    cols : ndarray of int (nnz,)
-        The free parameters (positions in ``free``) that move the triangle, increasing.
-    de : ndarray (nnz, 6)
-        ``[∂e1/∂p_j, ∂e2/∂p_j]`` of the triangle per such parameter.
+    """The per-triangle sparsity of the prior's edge derivatives: triangle ``q`` (``tri[q]``)
+    is moved by the free parameters ``cols[ptr[q]:ptr[q + 1]]`` (positions in ``free``, increasing)
+    with the edge changes ``de`` (nnz, 6) ``[∂e1/∂p_j, ∂e2/∂p_j]``.
     """
 
     tri: np.ndarray
@@ -143,13 +121,8 @@ class VertexBasis(NamedTuple):
 
 
 def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np.ndarray) -> TriangleColumns:
-    """The :class:`TriangleColumns` of the triangles ``tri`` for the free parameters ``free``.
-
-    Parameters
-    ----------
-    de1, de2 : ndarray (K, T, 3)
-        Change of the triangle edges per unit of each parameter
-        (:attr:`candidefit.fit.prior.TopologyPrior.de1`).
+    """The :class:`TriangleColumns` of the triangles ``tri`` for the parameters ``free``, from the
+    edge changes ``de1, de2`` (K, T, 3) per unit of each parameter.
     """
     d = np.concatenate([de1[free][:, tri], de2[free][:, tri]], axis=2)  # (F, T_f, 6)
     nz = np.any(d != 0.0, axis=2).T  # (T_f, F)
@@ -178,13 +151,8 @@ def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` over all
-    triangles (Eq. 9 with ``w = 1, w_h = 0``).
-
-    Parameters
-    ----------
-    e1, e2 : ndarray (T, 3)
-        Edges of the deformed triangles.
+    """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` of the edges
+    ``e1, e2`` (T, 3) (Eq. 9: ``w = 1, w_h = 0``).
     """
     n = np.empty(3)
     total = 0.0
@@ -202,15 +170,9 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Eq. 9 and the fold counts in one pass over the triangles: ``g = Σ_k ‖n̂_k − n̄_k‖²``,
-    ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw`` (``Σ ‖c_k‖/2`` over those, the deformed areas) and
-    the count of ``c_k·n̄_k < 0`` (``c = e1 × e2`` unnormalised, :meth:`PriorTerm.n_flipped
-    <candidefit.fit.prior.PriorTerm.n_flipped>`).
-
-    Parameters
-    ----------
-    e1, e2 : ndarray (T, 3)
-        Edges of the deformed triangles.
+    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw``
+    (their deformed areas) and the count of ``c_k·n̄_k < 0`` (``c = e1 × e2``,
+    :meth:`PriorTerm.n_flipped <candidefit.fit.prior.PriorTerm.n_flipped>`).
     """
     g = 0.0
     flips = 0
@@ -380,20 +342,10 @@ def _damping_floor(H):  # pragma: no cover - compiled (tests/test_kernels.py)
 
 @njit(cache=True, error_model="numpy")
 def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
-    ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
-    when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel, one pass;
-    only in the columns a later block reads); ``ε = 1e-10·max(max diag H, 1e-12)``.
-
-    Parameters
-    ----------
-    cols, ptr : ndarray of int
-        Block ``b`` is ``cols[ptr[b]:ptr[b + 1]]``.
-
-    Returns
-    -------
-    ndarray (N,)
-        ``δ``.
+    """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block (block ``b`` is
+    ``cols[ptr[b]:ptr[b + 1]]``): ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
+    when not positive definite), then ``g ← g + H[:, b] δ_b`` in the columns later blocks read;
+    ``ε`` = :func:`_damping_floor`.
     """
     N = H.shape[0]
     nb = ptr.size - 1
@@ -444,13 +396,8 @@ def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (te
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` (``FitOptions.lambda_s``; ``ρ_j = λ_s·d_j²``, zero
-    for the action parameters).
-
-    Parameters
-    ----------
-    p, ridge, target : ndarray (F,)
-        The free parameters, their ridge weights ``ρ`` and the values ``t`` they are pulled to.
+    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` of the free parameters ``p`` (``ρ = ridge``,
+    ``t = target``; ``ρ_j = λ_s·d_j²``, zero for the action parameters).
     """
     v = 0.0
     for j in range(p.shape[0]):
@@ -462,19 +409,8 @@ def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
-    """Add the shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` to the normal equations, in place: its
-    residuals ``√ρ_j·(p_j − t_j)`` give ``H_jj += ρ_j`` and ``g_j += ρ_j·(p_j − t_j)`` in the
-    parameter columns (after the ``nc`` camera columns).
-
-    Parameters
-    ----------
-    p, ridge, target : ndarray (F,)
-        As :func:`shape_ridge_value`.
-
-    Returns
-    -------
-    float
-        The ridge's value at ``p``.
+    """Add the shape ridge (:func:`shape_ridge_value`) to the normal equations in place
+    (``H_jj += ρ_j``, ``g_j += ρ_j·(p_j − t_j)`` after the ``nc`` camera columns); returns its value.
     """
     v = 0.0
     for j in range(p.shape[0]):
@@ -489,13 +425,8 @@ def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cov
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The deformed triangles' edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` (``v̂`` is linear in p), over
-    each triangle's parameters (:class:`TriangleColumns` of all triangles and parameters).
-
-    Parameters
-    ----------
-    tri, ptr, cols, de
-        :class:`TriangleColumns` (``cols`` index ``p``).
+    """The deformed edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` of the triangles ``tri`` (the
+    :class:`TriangleColumns` fields; ``cols`` index ``p``), the others as given.
     """
     e1 = e1_bar.copy()
     e2 = e2_bar.copy()
@@ -520,20 +451,9 @@ def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - comp
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The model points and triangle edges after the parameter step ``dp`` (both linear in the
-    parameters: ``X + B·dp`` over each point's nonzero columns, ``e + ∂e/∂p·dp`` over the moved
-    triangles) and the prior there. A non-finite step gives non-finite points (as the dense
-    product would).
-
-    Parameters
-    ----------
-    with_prior : bool
-        Whether to evaluate the prior (else 0 is returned for it).
-
-    Returns
-    -------
-    X_new, e1_new, e2_new, g
-        The model points (n, 3), the edges (T, 3) and :func:`prior_value` at the new edges.
+    """``(X_new, e1_new, e2_new, g)`` after the parameter step ``dp``: ``X + B·dp`` over each
+    point's nonzero columns, the edges (:func:`edges_at`) and the prior there (0 unless
+    ``with_prior``); a non-finite step gives non-finite points.
     """
     X, B, rcols, rn = pts
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
@@ -550,19 +470,7 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
                 j = rcols[i, k]
                 s += B[i, a, j] * dp[j]
             X_new[i, a] = X[i, a] + s if finite else math.nan
-    e1n = e1.copy()
-    e2n = e2.copy()
-    s6 = np.empty(6)
-    for q in range(tri.size):
-        k = tri[q]
-        s6[:] = 0.0
-        for a in range(ptr[q], ptr[q + 1]):
-            d = dp[cols[a]]
-            for b in range(6):
-                s6[b] += de[a, b] * d
-        for b in range(3):
-            e1n[k, b] += s6[b]
-            e2n[k, b] += s6[3 + b]
+    e1n, e2n = _edges_at(e1, e2, tri, ptr, cols, de, dp)
     value = _prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
     return X_new, e1n, e2n, value
 
@@ -583,18 +491,9 @@ def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compiled (tests)
-    """Model points and their basis of the correspondences ``rows`` (written into ``pts``):
-    ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
-    ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``, over each vertex's nonzero columns
-    (:func:`vertex_columns`; the others are exactly zero); and each row's nonzero columns of
-    Bf, increasing (``rcols[k, :rn[k]]``).
-
-    Parameters
-    ----------
-    vb : VertexBasis
-        The vertices and the basis columns of ``p``.
-    pts : Points
-        Written: ``X, Bf = pts.X, pts.B`` and the columns ``rcols, rn`` at ``rows``.
+    """Write the model points ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]`` (``v̂ = v̄ + basis·p``, the
+    :class:`VertexBasis` ``vb``) of the correspondences ``rows``, their basis rows and nonzero
+    columns (``rcols[k, :rn[k]]``, increasing) into the :class:`Points` ``pts``.
     """
     V, basis, vptr, vcols = vb
     X, Bf, rcols, rn = pts
@@ -657,24 +556,9 @@ def _outline_points(vb, p):  # pragma: no cover - compiled (tests/test_kernels.p
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _match_contour(contour, x2, corr):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
-    projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /
-    ‖b − a‖², 0, 1)``, distance ``‖q − a − t(b − a)‖``; the first edge of least distance).
-    The correspondences ``i0, i1, t`` at positions ``idx`` are updated in place.
-
-    Parameters
-    ----------
-    contour : Contour
-        The contour feature points and the outline edges they may lie on.
-    x2 : ndarray (O, 2)
-        The projected outline vertices.
-    corr : (i0, i1, t)
-        The correspondences (updated).
-
-    Returns
-    -------
-    ndarray of int
-        The positions (from ``idx``) whose correspondence moved.
+    """Match each contour point to the nearest point of the projected outline edges it may lie
+    on (point-to-segment, the first edge of least distance), updating the correspondences ``corr``
+    ``(i0, i1, t)`` at the :class:`Contour`'s positions; returns the positions that moved.
     """
     q, E, allowed, ov, idx = contour
     i0, i1, t = corr
@@ -783,16 +667,8 @@ rematch_contour = interruptible(_rematch_contour)
 
 
 def cache_is_cold() -> bool:
-    """Whether numba's on-disk cache lacks most of these kernels (a first run, or a new numba or
-    kernel source: compiling them takes 11-16 s of CPU time before the first fit), read from the
-    cache's index files beside the compiled code (no compilation; an index of another source is
-    not counted).
-
-    Returns
-    -------
-    bool
-        True when this process has none of the kernels yet and at most half of them have a
-        usable cache index.
+    """Whether numba's on-disk cache lacks most of these kernels (compiling them takes 11-16 s of
+    CPU before the first fit), from the cache's index files (no compilation).
     """
     kernels = [f for f in globals().values() if hasattr(f, "_cache") and hasattr(f, "py_func")]
     if any(f.overloads for f in kernels):  # this process compiled or loaded them already
