@@ -1,16 +1,8 @@
-"""Speed benchmark: CPU and wall time per fit of a fixed, seeded set of synthetic 68-point faces.
-
-``candidefit bench`` runs every method of :data:`candidefit.fit.options.METHODS` on the same faces,
-one BLAS thread, after one warm-up fit per method (precomputation is cached per model and
-scheme, as in any real use). Each fit is timed twice at once: CPU time of this process
-(:func:`time.process_time`, which a loaded machine does not inflate) and wall time
-(:func:`time.perf_counter`); each face's time is the median of its ``repeat`` fits and the report
-gives the median and 90th percentile over faces; DLT-S-lambda is also timed with the contour
-fixed. It measures the steady-state throughput of :meth:`~candidefit.fit.fitter.Fitter.fit_many`
-with 1 and 2 workers held by the Fitter (started and warmed up before the timed call, which fits
-the faces repeated to at least :data:`FIT_MANY_FACES`; the start-up is reported on its own) and,
-when the eos library is installed (``pip install candidefit[eos]``), times eos's
-``fit_shape_and_pose`` on the same faces' landmarks, with its default contour fitting and without it.
+"""Speed benchmark (``candidefit bench``): CPU and wall time per fit of every method on a fixed,
+seeded set of synthetic 68-point faces (one BLAS thread, after a warm-up fit; per face the
+median of ``repeat`` fits, then the median and 90th percentile over faces), the throughput of
+``Fitter.fit_many`` with held workers, and eos's ``fit_shape_and_pose`` on the same landmarks
+when eos is installed (``pip install candidefit[eos]``).
 """
 
 from __future__ import annotations
@@ -46,13 +38,7 @@ FIT_MANY_FACES = 1000
 
 
 def median_p90(values) -> tuple[float, float]:
-    """Median and 90th percentile (the sorted value at index ``min(n - 1, floor(0.9 n))``) of ``values``.
-
-    Parameters
-    ----------
-    values : sequence of float
-        At least one value.
-    """
+    """Median and 90th percentile (the sorted value at ``min(n - 1, floor(0.9 n))``) of one or more ``values``."""
     v = sorted(float(x) for x in values)
     if not v:
         raise ValueError("values must not be empty")
@@ -60,13 +46,7 @@ def median_p90(values) -> tuple[float, float]:
 
 
 def _timed_ms(fn, repeat: int):
-    """CPU and wall time of one call of ``fn`` in milliseconds, each the median of ``repeat`` calls.
-
-    Returns
-    -------
-    out
-        The last call's result.
-    """
+    """``(cpu_ms, wall_ms, result)`` of ``fn``: each time the median of ``repeat`` calls, the last call's result."""
     cpu, wall, out = [], [], None
     for _ in range(max(1, int(repeat))):
         c0, w0 = time.process_time(), time.perf_counter()
@@ -88,25 +68,10 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
 
 
 def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces: int = FIT_MANY_FACES) -> dict:
-    """Steady-state throughput of ``Fitter(...).fit_many`` for DLT-S-lambda with ``j`` workers held
-    by the Fitter, for each ``j`` in ``jobs``.
-
-    For each ``j``: :meth:`~candidefit.fit.fitter.Fitter.start_workers` (timed: the start-up, with
-    its warm-up fits), one untimed ``fit_many`` of a few faces, then the timed call over ``faces``
-    repeated to at least ``n_faces`` (wall time; CPU time of this process and the workers).
-
-    Parameters
-    ----------
-    jobs : sequence of int
-        Worker counts.
-    n_faces : int
-        The least number of faces of the timed call.
-
-    Returns
-    -------
-    dict
-        ``faces_per_s``, ``startup_s`` (wall), ``cpu_ms_per_face`` (this process and the workers):
-        each ``str(j)`` → value; ``faces`` (of the timed call).
+    """Steady-state throughput of ``fit_many`` (DLT-S-lambda) with ``j`` held workers for each
+    ``j`` in ``jobs``: the timed start-up, an untimed warm-up call, then a timed call over
+    ``faces`` repeated to at least ``n_faces``. Returns ``faces_per_s``, ``startup_s`` and
+    ``cpu_ms_per_face`` (each ``str(j)`` → value) and ``faces``.
     """
     repeats = max(1, math.ceil(int(n_faces) / max(1, len(faces))))
     batch = [(f, IMAGE_SIZE) for f in faces] * repeats
@@ -162,15 +127,8 @@ def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
 
 @contextmanager
 def one_cpu() -> Iterator[int | None]:
-    """Pin this process to the CPU it runs on for the timed single fits (as pyperf pins its
-    benchmarks): a fit moved between the cores mid-run pays cache misses that made the same fits
-    measure 0.8 or 1.1-1.4 ms CPU from one process to the next; the affinity is restored on exit
-    (before ``fit_many``'s workers are forked, which inherit it).
-
-    Yields
-    ------
-    int or None
-        The CPU pinned to, None where the platform cannot pin (nothing changed).
+    """Pin this process to the CPU it runs on (as pyperf does: a fit moved between cores pays
+    cache misses), yielding that CPU (None where it cannot pin); the affinity is restored on exit.
     """
     if not (hasattr(os, "sched_getaffinity") and hasattr(os, "sched_setaffinity")):
         yield None
@@ -198,35 +156,16 @@ def one_cpu() -> Iterator[int | None]:
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
                   progress=None, eos_dir: Path | None = None, jobs=(1, 2),
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
-    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces`, ``fit_many``
-    throughput and, with ``eos_dir`` and eos installed, eos's ``fit_shape_and_pose`` on the same faces.
+    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (``n`` faces of
+    ``seed``, each the median of ``repeat`` fits; ``progress(name)`` after each method), the
+    ``fit_many`` throughput with ``jobs`` workers (:func:`fit_many_throughput`; empty: skipped) and,
+    with ``eos_dir``, eos's times (:func:`run_eos_on_faces`).
 
-    Parameters
-    ----------
-    n, seed : int
-        Number of synthetic faces and their seed.
-    methods : list of str, optional
-        Method names (default: all of ``METHODS``).
-    repeat : int
-        Fits per face; the face's time is their median.
-    progress : callable, optional
-        Called with each method's name when it is done.
-    eos_dir : Path, optional
-        The Surrey Face Model files for eos; None skips eos (its keys are None).
-    jobs : sequence of int
-        Worker counts of the ``fit_many`` throughput (empty: skip it).
-    fit_many_faces : int
-        The least number of faces of the timed ``fit_many`` call (:func:`fit_many_throughput`).
-
-    Returns
-    -------
-    dict
-        The settings and load average; per method ``cpu_ms_median``, ``cpu_ms_p90``,
-        ``wall_ms_median``, ``wall_ms_p90``, ``ms_median``/``ms_p90`` (the CPU figures again),
-        ``mse_px2_mean``, ``e_flip_mean``; the DLT-S-lambda (``proposed_*``, also with
-        ``contour='fixed'``) and A6-WP (``reference_ms_median``) medians; the head pose's
-        (:func:`_timed_pose`); ``fit_many_*`` (:func:`fit_many_throughput`); eos's
-        (:func:`run_eos_on_faces`, None without eos) and its ratios to DLT-S-lambda.
+    Returns the settings and load average; per method ``cpu_ms_median``, ``cpu_ms_p90``,
+    ``wall_ms_median``, ``wall_ms_p90``, ``ms_median``/``ms_p90`` (the CPU figures again),
+    ``mse_px2_mean``, ``e_flip_mean``; the DLT-S-lambda (``proposed_*``, also with
+    ``contour='fixed'``) and A6-WP (``reference_ms_median``) medians; the head pose's
+    (:func:`_timed_pose`); ``fit_many_*``; eos's (None without eos) and its ratios to DLT-S-lambda.
     """
     from threadpoolctl import threadpool_limits
 
@@ -273,13 +212,8 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def eos_setup(eos_dir: Path):
-    """The eos module and its Surrey Face Model objects from ``eos_dir``, or None when eos-py is not
-    installed or a file is missing.
-
-    Returns
-    -------
-    tuple or None
-        ``(eos, model_with_expressions, mapper, edge_topology, contour_landmarks, model_contour)``.
+    """``(eos, model_with_expressions, mapper, edge_topology, contour_landmarks, model_contour)``
+    of the Surrey Face Model files in ``eos_dir``, or None without eos-py or a file.
     """
     try:
         import eos
@@ -308,27 +242,10 @@ def eos_landmarks(eos, f: np.ndarray) -> list:
 
 
 def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZE) -> dict | None:
-    """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expression blendshapes,
-    default 5 iterations) on the finite landmarks of each of ``faces``, with eos's default contour
-    fitting (``contour_landmarks``, ``model_contour``) and without it (the overload without them).
-
-    Parameters
-    ----------
-    eos_dir : Path
-        The folder of the Surrey Face Model files (``/work/shared/eos-sfm``).
-    faces : list of ndarray (68, 2)
-        iBUG-68 landmarks; NaN rows (no CANDIDE-3 vertex) are left out.
-    repeat : int
-        Fits per face; the face's time is their median.
-    image_size : (int, int)
-        Width and height given to eos.
-
-    Returns
-    -------
-    dict or None
-        None when eos-py is not installed or a model file is missing; else ``faces`` and the median
-        and p90 over faces, ``{name}_ms_median`` and ``{name}_ms_p90``, of ``eos``, ``eos_wall``,
-        ``eos_no_contour``, ``eos_no_contour_wall`` (CPU time unless named wall).
+    """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expressions, 5 iterations) on
+    the finite landmarks of each face, with and without eos's contour fitting (median of
+    ``repeat`` per face): ``faces`` and ``{name}_ms_median``/``_ms_p90`` of ``eos``, ``eos_wall``,
+    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file.
     """
     setup = eos_setup(eos_dir)
     if setup is None or not faces:
@@ -360,23 +277,9 @@ _EOS_KEYS = tuple(f"{name}_ms_{stat}" for name in ("eos", "eos_wall", "eos_no_co
 
 
 def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
-    """Side by side with eos on photos: ``fit_shape_and_pose`` (default contour, 5 iterations) and
-    DLT-S-lambda on the same 68 human-annotated points of every ``.pts`` file in ``images_dir``.
-
-    Parameters
-    ----------
-    eos_dir : Path
-        The Surrey Face Model files.
-    images_dir : Path
-        Folder of ``.pts`` files.
-    repeat : int
-        Fits per photo; the photo's time is their median.
-
-    Returns
-    -------
-    dict or None
-        None when eos-py is not installed (or no ``.pts`` file); else ``{"eos_ms_median",
-        "candidefit_ms_median", "faces", "repeat"}`` (CPU time, median over photos).
+    """eos's ``fit_shape_and_pose`` and DLT-S-lambda side by side on the annotated points of every
+    ``.pts`` file in ``images_dir``: ``{"eos_ms_median", "candidefit_ms_median", "faces",
+    "repeat"}`` (CPU, median over photos), or None without eos-py or a ``.pts`` file.
     """
     from threadpoolctl import threadpool_limits
 
@@ -406,43 +309,11 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
 
 def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe", max_frames: int | None = None,
                         method: str = PROPOSED, detect_scale: str | float = "auto") -> dict:
-    """Frames per second of ``track`` on a video, per stage: decode, landmarks (detector), fit, rest.
-
-    Runs :func:`candidefit.photo.tracking.track_video` exactly as ``candidefit track --detector
-    DETECTOR --no-video`` does (the detector in tracking mode, every frame fitted, the CSV
-    table written) into a temporary folder, and reads its per-stage wall times. ``decode`` is
-    the time spent reading frames; ``rest`` is the loop's remainder (warm-start checks, table
-    rows, writing the table); ``decode`` is timed by a separate decode-only pass over the same
-    frames and subtracted from the loop's time. CPU time of the whole run is reported beside the wall time
-    (other processes on the machine inflate the wall time, not the CPU time).
-
-    Parameters
-    ----------
-    video : str or Path
-        A video file OpenCV reads.
-    detector : str
-        ``'mediapipe'`` or ``'dlib'`` (:func:`candidefit.photo.detectors.make_detector`).
-    max_frames : int, optional
-        Stop after this many frames.
-    method : str
-        Fitting procedure.
-    detect_scale : str or float
-        The scale of dlib's face scan (``'auto'``, or a number in (0, 1]; the ``detect_scale``
-        of :func:`candidefit.photo.detectors.make_detector`, which refuses another value than
-        ``'auto'`` for mediapipe).
-
-    Returns
-    -------
-    dict
-        ``frames``, ``frames_with_face``, ``frame_size``, ``detector``, ``detect_scale``, ``scheme``, ``method``,
-        ``seconds`` and ``frames_per_second`` per stage (``decode``, ``detection``, ``landmarks``,
-        ``fit``, ``rest``, ``total``), ``cpu_seconds``, ``cpu_frames_per_second``.
-
-    Raises
-    ------
-    candidefit.util.signals.Interrupted
-        SIGINT (or SIGTERM inside :func:`~candidefit.util.signals.signals_raise`) stopped the
-        tracking: the frames done are not reported as the benchmark's result.
+    """Frames per second of ``track`` on a video per stage (``decode``, ``detection``,
+    ``landmarks``, ``fit``, ``rest``, ``total``), running
+    :func:`candidefit.photo.tracking.track_video` as ``candidefit track --detector DETECTOR
+    --no-video`` does into a temporary folder (``decode`` timed by a separate decode-only pass);
+    with the CPU time of the whole run. Raises ``Interrupted`` when SIGINT/SIGTERM stopped it.
     """
     import tempfile
 

@@ -1,22 +1,8 @@
-"""Consistency measures from the structure of MUCT: one person, five cameras, mirrored copies.
-
-MUCT has no ground-truth parameters, but its structure says what a good estimator must give:
-
-identity consistency
-    A person's shape does not change between sessions and cameras: per shape unit, the
-    intraclass correlation ``ICC = σ_b² / (σ_b² + σ_w²)`` over subjects (one-way random
-    effects, ANOVA estimates; :func:`intraclass_correlation`), and the mean within-subject
-    spread relative to the spread across subjects, ``σ_w / σ_b``.
-rig consistency
-    The five cameras are a fixed rig: per subject and session, the yaw (and pitch) difference
-    between camera ``a`` and each other camera is the same for everyone; its standard deviation
-    across subjects (per camera pair) measures how consistently the pose is estimated.
-mirror consistency
-    The mirrored image must give the mirrored fit: yaw and roll negated, pitch equal, left and
-    right units swapped (:func:`mirror_unit_pairs`), the rest equal.
-
-The inputs are per-fit rows (:class:`FitParams`) of :func:`candidefit.evaluation.protocol.run_evaluation`
-on MUCT faces; every function returns plain data for the JSON summary.
+"""Consistency measures from the structure of MUCT (no ground truth): identity (a person's
+shape across photos: the ICC over subjects, :func:`identity_consistency`), rig (the five
+cameras' yaw and pitch differences, the same for everyone: :func:`rig_consistency`) and mirror
+(the mirrored image gives the mirrored fit: :func:`mirror_consistency`). The inputs are
+:class:`FitParams` rows of the MUCT evaluation; the results are plain data for the JSON summary.
 """
 
 from __future__ import annotations
@@ -63,22 +49,9 @@ def head_pose(result) -> tuple[float, float, float]:
 # ------------------------------------------------------------------------------------------
 
 def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
-    """The mirror partner of every vertex: the vertex at ``(−x, y, z)``.
-
-    Where several vertices share the mirrored position (CANDIDE-3's closed lips: the upper and
-    lower inner-lip vertices coincide), the partner is the one whose mesh neighbours are the
-    mirror images of the vertex's own neighbours.
-
-    Parameters
-    ----------
-    tol : float
-        Position tolerance, model units.
-
-    Returns
-    -------
-    ndarray of int, shape (n_vertices,)
-        ``m[i]`` is the partner of vertex ``i`` (``m[i] == i`` on the midline); −1 where no
-        vertex lies at the mirrored position.
+    """The mirror partner of every vertex (the vertex at ``(−x, y, z)`` within ``tol``; among
+    coincident ones, the one whose neighbours mirror the vertex's): ``m[i]``, ``i`` on the midline,
+    −1 where none.
     """
     v = np.asarray(model.vertices, dtype=float)
     T = np.asarray(model.triangles)
@@ -116,16 +89,8 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
 
 @dataclass(frozen=True)
 class UnitMirror:
-    """How the mirror image acts on the parameters: ``p′[partner[j]] = sign[j]·p[j]``.
-
-    Attributes
-    ----------
-    shape_partner, animation_partner : tuple of int
-        The unit each unit becomes (itself for symmetric units).
-    shape_sign, animation_sign : tuple of float
-        +1, or −1 for a unit whose mirror is its negative (e.g. a sideways jaw shift).
-    animation_pairs, shape_pairs : tuple of (str, str)
-        The left/right pairs by name, for reading.
+    """How the mirror image acts on the parameters, ``p′[partner[j]] = sign[j]·p[j]``: the partner
+    units, their signs (−1 for a unit whose mirror is its negative) and the pairs by name.
     """
 
     shape_partner: tuple[int, ...]
@@ -198,22 +163,9 @@ def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol
 
 
 def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
-    """The left/right pairing of the shape and animation units, from the model's vertices.
-
-    For each unit the mirrored displacement field (vertex ``i``'s displacement, x negated, put
-    at vertex ``m(i)`` of :func:`vertex_mirror_map`) is compared with every unit's field: the
-    one it equals (or equals negated) is its partner. A unit that moves no vertex (CANDIDE-3's
-    eyeball and pupil FAPs) is paired by name (``_l_`` <-> ``_r_``, ``left`` <-> ``right``).
-
-    Parameters
-    ----------
-    rtol : float
-        Largest difference of the fields, relative to the unit's largest displacement.
-
-    Raises
-    ------
-    ValueError
-        If a unit has no mirror partner (the model is not left-right symmetric).
+    """The left/right pairing of the shape and animation units: each unit's mirrored displacement
+    field (:func:`vertex_mirror_map`) equals (up to ``rtol``, or negated) its partner's; a unit that
+    moves no vertex is paired by name. ValueError if the model is not left-right symmetric.
     """
     vmap = vertex_mirror_map(model)
     out = {}
@@ -230,13 +182,7 @@ def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
 
 
 def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray, np.ndarray]:
-    """The parameters of the mirror image: ``p′[partner[j]] = sign[j]·p[j]``.
-
-    Returns
-    -------
-    (ndarray, ndarray)
-        Mirrored shape and animation parameters (NaN stays NaN: a unit not estimated).
-    """
+    """The mirrored shape and animation parameters, ``p′[partner[j]] = sign[j]·p[j]`` (NaN stays NaN)."""
     out = []
     for p, partner, sign in ((shape, mirror.shape_partner, mirror.shape_sign),
                              (animation, mirror.animation_partner, mirror.animation_sign)):
@@ -253,12 +199,8 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
 
 @dataclass(frozen=True)
 class FitParams:
-    """What the consistency measures need of one fit of one MUCT face.
-
-    ``shape``/``animation`` are NaN for units the fit did not estimate; ``yaw``, ``pitch``,
-    ``roll`` (degrees) NaN when the fit gave no pose. ``mark`` is the name's last letter or
-    digit (:class:`candidefit.evaluation.muct_data.MuctName`): faces differing in it are
-    different shots.
+    """One fit of one MUCT face as the measures need it: ``shape``/``animation`` NaN where not
+    estimated, the pose (degrees) NaN when none; ``mark``: the shot letter of its name.
     """
 
     variant: str
@@ -279,25 +221,10 @@ class FitParams:
 # ------------------------------------------------------------------------------------------
 
 def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
-    """One-way random-effects intraclass correlation ICC(1) and ``σ_w/σ_b``.
-
-    ANOVA estimates with unequal group sizes: ``σ_w² = MS_w``,
-    ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N − Σn_g²/N)/(G − 1)``;
-    ``ICC = σ_b²/(σ_b² + σ_w²)``.
-
-    Parameters
-    ----------
-    values : array_like (N,)
-        Finite values (NaN ones are dropped).
-    groups : array_like (N,)
-        The group (subject) of each value.
-
-    Returns
-    -------
-    icc : float or None
-        None with fewer than 2 groups of 2 or more values, or no variance at all.
-    within_over_between : float or None
-        ``σ_w/σ_b`` (inf when ``σ_b = 0`` and ``σ_w > 0``); None as ``icc``.
+    """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
+    unequal groups: ``σ_w² = MS_w``, ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N −
+    Σn_g²/N)/(G − 1)``); ``(None, None)`` with fewer than 2 groups of 2 or no variance, ``σ_w/σ_b``
+    inf when ``σ_b = 0 < σ_w``.
     """
     x = np.asarray(values, dtype=float)
     g = np.asarray(groups)
@@ -328,17 +255,9 @@ def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
 
 def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
                          mirror: UnitMirror | None = None) -> dict:
-    """Per shape unit, the ICC over subjects and ``σ_w/σ_b`` (:func:`intraclass_correlation`).
-
-    Every face of a subject counts (all sessions and cameras); a mirrored face's shape is
-    mirrored back first (:func:`mirror_parameters`; of CANDIDE-3's shape units only "Eyes
-    vertical difference" changes: its sign) when ``mirror`` is given.
-
-    Returns
-    -------
-    dict
-        ``icc_mean`` (over the units with an ICC), ``within_over_between_median``, ``units``
-        ({name: {"icc", "within_over_between", "faces"}}), ``subjects``.
+    """Per shape unit, the ICC over subjects and ``σ_w/σ_b`` (every face of a subject; mirrored
+    faces mirrored back when ``mirror`` is given): ``icc_mean``, ``within_over_between_median``,
+    ``units`` ({name: {"icc", "within_over_between", "faces"}}), ``subjects``.
     """
     if not rows:
         return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
@@ -369,16 +288,9 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
 # ------------------------------------------------------------------------------------------
 
 def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
-    """Per camera pair (``a``-``b`` … ``a``-``e``): the yaw and pitch difference between camera
-    ``reference`` and the other camera over the (subject, session, mark) shots of the non-mirrored
-    faces, and its standard deviation across shots (ddof 1).
-
-    Returns
-    -------
-    dict
-        ``yaw_sd_deg`` (mean over the camera pairs with an SD), ``pitch_sd_deg``, and ``pairs``:
-        {"a-b": {"shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
-        "pitch_diff_sd_deg"}, ...}.
+    """Per camera pair (``a-b`` … ``a-e``), the yaw and pitch differences to camera ``reference``
+    over the non-mirrored shots and their SD across shots: ``yaw_sd_deg``, ``pitch_sd_deg`` (means
+    over the pairs) and ``pairs``.
     """
     shots: dict[tuple, dict[str, FitParams]] = {}
     for r in rows:
@@ -419,18 +331,9 @@ def _median(x):
 
 def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None,
                        d_animation=None) -> dict:
-    """How far the fit of a mirrored face is from the mirrored fit of the face.
-
-    Per (subject, session, mark, camera) with both copies: ``|yaw + yaw′|``, ``|roll + roll′|``,
-    ``|pitch − pitch′|`` (degrees), and the RMS over the units estimated in both of
-    ``(mirror(p) − p′)·d_j`` (``d_j``: the unit's largest vertex displacement, so model units;
-    1 if not given), for the shape and the animation parameters.
-
-    Returns
-    -------
-    dict
-        ``faces`` (pairs compared), ``yaw_deg_median``, ``yaw_deg_p90``, ``roll_deg_median``,
-        ``pitch_deg_median``, ``shape_rms_median``, ``animation_rms_median``.
+    """How far a mirrored face's fit is from the mirrored fit: per pair of copies ``|yaw + yaw′|``,
+    ``|roll + roll′|``, ``|pitch − pitch′|`` (degrees) and the RMS of ``(mirror(p) − p′)·d_j`` over
+    the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too).
     """
     by: dict[tuple, dict[bool, FitParams]] = {}
     for r in rows:

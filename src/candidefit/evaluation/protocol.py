@@ -1,51 +1,12 @@
-"""The evaluation of issue #4: every variant of the paper on synthetic and real faces.
+"""The evaluation (issue #4): every variant of the paper on synthetic, real and MUCT faces.
 
-For each face every *fit configuration* (variant, λ_t, λ_c, noise level) is run once with
-:func:`candidefit.fit.fitting.fit_landmarks`; one :class:`FitRecord` per (face, configuration)
-holds the metrics. A fit that raises is recorded as failed (``ok=False``, with the error),
-never dropped. :func:`summarise` turns the records into the JSON object of
-``candidefit evaluate --json``.
-
-Metrics
--------
-``mse_px2``
-    The paper's MSE: mean squared 2D distance (pixels²) between the feature points and their
-    fitted, projected model points.
-``noise_floor``
-    (synthetic) the same for the true model and camera, i.e. what fitting with the true
-    parameters gives (about ``2σ²``).
-``e_flip``, ``e_flipw``
-    Folded triangles of the fitted mesh and their summed area (:mod:`candidefit.fit.prior`).
-``vertex_mse``
-    (synthetic) mean squared 3D distance over the used vertices (104 for CANDIDE-3) between the
-    estimated ``v̂`` and the true deformed shape, in model units², after aligning the estimate
-    to the truth with the least-squares similarity transform (Umeyama 1991,
-    :func:`similarity_align`): the projective and weak-perspective cameras absorb a global
-    scale, rotation and translation of the shape, so these are not the shape's error.
-``neutral_vertex_mse``
-    (synthetic) ``neutral_vertex_mse`` is the same for the undeformed mean face ``v̄`` (the
-    error of estimating nothing), the reference a useful fit must beat.
-``shape_param_rmse``, ``animation_param_rmse``
-    (synthetic) RMS over all units of ``(p̂_j − p_j)·d_j``, the parameter error expressed as the
-    largest vertex displacement it causes (model units); units not estimated count with
-    ``p̂_j = 0``.
-
-Real faces come in *groups*: ``annotated`` (the ``.pts`` annotation beside an image, one
-face per image, named by the image file) and ``dlib`` (every face dlib detects in every image,
-its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
-metric per group (``groups``) besides the pooled ``variants``.
-
-MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.evaluation.muct_data`): every face of
-``../shared/muct/muct68.csv`` (or a subset), scheme ``muct68``, each face fitted with the
-pairs of its available points only (a per-face sub-scheme); the records also hold the pose and
-the parameters, and :func:`candidefit.evaluation.muct.summarise_muct` gives the summary (the
-paper's protocol, per camera, distributions, the consistency measures).
-
-Faces run in parallel over processes (``jobs``), through the map ``Fitter.fit_many`` runs on
-(:func:`candidefit.util.workers.map_in_workers`: each worker holds its Fitters, results in input
-order); face ``i``'s random stream is the ``i``-th child of ``SeedSequence(seed)`` and BLAS runs
-single-threaded in every worker (and in the calling process), so the results (all but the
-times) are identical for any ``jobs``.
+Every *fit configuration* (:class:`FitConfig`: variant, λ_t, λ_c, noise) is run once per face;
+one :class:`FitRecord` per (face, configuration) holds the metrics (``mse_px2``, ``e_flip``,
+``e_flipw``; synthetic: ``noise_floor``, ``vertex_mse`` after similarity alignment,
+``neutral_vertex_mse``, ``shape_param_rmse``, ``animation_param_rmse``), a failed fit is recorded,
+never dropped; :func:`summarise` makes the JSON of ``candidefit evaluate --json``. Faces run in
+worker processes with one seed each, so the results (but the times) are the same for any
+``jobs``. docs/research/code_notes.md defines the metrics and groups.
 """
 
 from __future__ import annotations
@@ -144,36 +105,15 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """The experiment (defaults: the issue's default synthetic protocol).
+    """The experiment (defaults: the default synthetic protocol).
 
-    Attributes
-    ----------
-    trials : int
-        Number of synthetic faces (ignored for real data).
-    noise_px : float
-        Pixel noise σ of the synthetic feature points (main table).
-    landmarks : {'ibug68', 'all'}
-        The landmark scheme (real data: ibug68 only, the ``.pts`` files' 68 points).
-    lambda_t, lambda_c : float
-        Prior weight and correlation threshold of the main table.
-    jobs : int
-        Worker processes (1: in this process).
-    images : Path, optional
-        Folder of the real images (default :func:`default_images_dir`).
-    synthetic : SyntheticConfig
-        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``); its
-        ``jaw`` says where the jaw-line points are (default on the silhouette, fitted with the
-        dynamic contour; ``vertices``: at their fixed vertices, fitted with the fixed contour).
-    sweeps : bool
-        Run the λ_t, λ_c and noise sweeps.
-    detect : bool
-        Real data: add the ``dlib`` group (every face dlib detects in every image).
-    muct : Path, optional
-        MUCT data: the landmark CSV file (default :func:`candidefit.evaluation.muct_data.default_muct_path`).
-    subset : {'all', 'frontal'}
-        MUCT data: every face, or camera ``a`` not mirrored.
-    faces : int, optional
-        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.evaluation.muct_data.select_faces`).
+    ``data`` is ``synthetic``, ``real`` or ``muct``; ``trials`` synthetic faces (``synthetic``:
+    their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
+    ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
+    table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
+    :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
+    :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
+    ``frontal``) and ``faces`` (the first N) for MUCT data.
     """
 
     data: str = "synthetic"
@@ -528,12 +468,9 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # ------------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
-    """What one worker of an evaluation holds (the ``state`` of
-    :func:`candidefit.util.workers.map_in_workers`): the model, its Fitters (one precomputed setup
-    per scheme and configuration) and the synthetic face generators (one per scheme and
-    synthetic configuration, made at their first face, so the fold-free limits are computed once
-    per worker, not once per face). ``warmed``: whether its first face was fitted once untimed
-    (the kernels loaded or compiled, the first setups made: not the time of a fit)."""
+    """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
+    at their first face); ``warmed``: its first face was fitted once untimed.
+    """
 
     def __init__(self, model: CandideModel):
         self.model = model
@@ -618,20 +555,9 @@ class EvaluationResult:
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    progress: Callable[[int, int], None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment.
-
-    Parameters
-    ----------
-    model : CandideModel, optional
-        Default :func:`candidefit.model.lookup.load_model`.
-    progress : callable(done, total), optional
-        Called after each face.
-    detector : LandmarkDetector or "auto"
-        Real data with ``config.detect``: the detector of the ``dlib`` group ("auto": one
-        :class:`candidefit.photo.detect.DlibDetector`); detection runs in this process.
-    warn : callable(str), optional
-        Also receives each warning line (skipped files, skipped ``dlib`` group); the lines are
-        in ``summary["warnings"]`` either way.
+    """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
+    group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
+    ``summary["warnings"]`` either way).
     """
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()

@@ -1,43 +1,12 @@
 """Seeded synthetic faces with ground truth, for the evaluation (issue #4).
 
-A face is drawn as follows (all ranges are fields of :class:`SyntheticConfig`):
-
-1. **Shape.** Every shape unit ``j`` gets ``s_j = U(−m⁻_j, m⁺_j) / d_j`` where ``d_j`` is the
-   unit's largest vertex displacement per unit value (:func:`max_displacement`) and
-   ``m^±_j = min(shape_amplitude, L^±_j)``: no shape unit moves any vertex by more than
-   ``shape_amplitude`` model units (the head is about 2 units tall), nor further (in either
-   direction) than the displacement ``L^±_j`` at which that unit *alone* first folds the mesh
-   (:func:`fold_free_limits`). Several CANDIDE-3 units fold tiny eye and lip triangles almost
-   at once (e.g. "Eyes, height" at +0.001 units, AUV6 "eyes closed" at 0.003), so without
-   this cap almost every draw folds.
-2. **Expression.** ``active_action_units`` action units, chosen at random among all 65, get
-   ``a_j = U(−m⁻_j, m⁺_j) / d_j`` with ``m^±_j = min(animation_amplitude, L^±_j)``; the others
-   stay 0 (real expressions move a few units, not all). ``None`` activates all of them.
-3. **No folds.** The true mesh ``v̂ = v̄ + S·s + A·a`` (Eq. 1) must not fold: a draw whose
-   ``E_flip`` (triangles turned by more than 90°) is not zero is thrown away and drawn again
-   from the same random stream, at most ``max_resample`` times. The number of redraws is
-   kept in :attr:`SyntheticFace.resamples`.
-4. **Pose and camera.** Yaw, pitch and roll uniform in ``±yaw_range``, ``±pitch_range``,
-   ``±roll_range`` degrees; the head at distance ``U(distance_range)`` model units and shifted
-   sideways by ``U(±offset_range)`` units in x and y; a pinhole camera with focal length
-   ``focal_length`` pixels and the principal point at the centre of an ``image_size`` image.
-   With the defaults (f = 1000 px, distance 9-11) a face is about 200 px tall.
-5. **Feature points.** The true vertices of the landmark scheme's pairs, projected (rows of
-   points without a vertex are NaN), plus independent Gaussian noise of standard deviation
-   ``noise_px`` pixels in x and y. With ``jaw="silhouette"`` (default) the jaw-line (contour)
-   points are not their vertices but lie on the projected outline of the true face, as on a
-   photo: each is moved outwards, along the ray from the projected face centre (the mean of
-   the used vertices) through its vertex, to where that ray leaves the projected outline
-   (:func:`candidefit.fit.contour.silhouette_points`, on the same outline edges as the fit's
-   dynamic contour); ``jaw="vertices"`` keeps the fixed vertices (the paper's protocol). The
-   noise is stored as a unit-variance pattern so the same face can be re-noised at any level
-   (:meth:`SyntheticFace.landmarks_at`).
-
-Every face has its own seed: :func:`generate_faces` spawns one child of
-``numpy.random.SeedSequence(seed)`` per face, so face ``i`` is the same whatever else is drawn
-and however the faces are distributed over processes. :class:`SyntheticGenerator` draws many
-faces at once (what they share computed once, the fold tests and head rotations of a batch in
-one go); each face is the one :func:`generate_face` draws from the same seed, bit for bit.
+A face (ranges: :class:`SyntheticConfig`): shape and ``active_action_units`` action units drawn
+uniformly within their fold-free limits (:func:`fold_free_limits`), redrawn while the true mesh
+folds; a random head pose, distance and offset before a pinhole camera; the projected true
+vertices plus Gaussian noise, the jaw-line points on the projected silhouette by default. Face
+``i`` has the ``i``-th child of ``SeedSequence(seed)``, so it is the same however the faces are
+drawn (:class:`SyntheticGenerator`, :func:`generate_face`). The steps in full:
+docs/research/code_notes.md.
 """
 
 from __future__ import annotations
@@ -76,33 +45,15 @@ __all__ = [
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """The documented ranges of the synthetic faces (see the module docstring).
+    """The ranges of the synthetic faces.
 
-    Attributes
-    ----------
-    shape_amplitude : float
-        Largest vertex displacement (model units) any one shape unit may cause.
-    animation_amplitude : float
-        Largest vertex displacement (model units) any one action unit may cause.
-    active_action_units : int or None
-        Number of action units active per face (chosen at random); None: all.
-    yaw_range, pitch_range, roll_range : float
-        Half-widths of the uniform head-pose ranges, degrees.
-    distance_range : (float, float)
-        Camera-to-head distance range, model units.
-    offset_range : float
-        Half-width of the uniform sideways (x, y) head offset, model units.
-    focal_length : float
-        Pinhole focal length, pixels.
-    image_size : (int, int)
-        Width and height, pixels; the principal point is the image centre.
-    noise_px : float
-        Standard deviation of the Gaussian pixel noise (per coordinate).
-    max_resample : int
-        Redraws allowed for a folded true mesh before giving up.
-    jaw : {'silhouette', 'vertices'}
-        Where the jaw-line feature points are: on the projected outline of the face (default)
-        or at their fixed vertices.
+    Displacements in model units (the head is about 2 tall): ``shape_amplitude`` and
+    ``animation_amplitude`` (largest displacement one unit may cause), ``distance_range`` and
+    ``offset_range`` (x, y); ``active_action_units`` per face (None: all); the pose half-widths
+    ``yaw_range``, ``pitch_range``, ``roll_range`` (degrees); ``focal_length`` and ``image_size``
+    (pixels, principal point at the centre); ``noise_px`` (σ per coordinate); ``max_resample``
+    redraws of a folded mesh; ``jaw``: the jaw-line points on the projected outline
+    (``silhouette``, fit with ``contour="dynamic"``) or at their vertices (``vertices``, fixed).
     """
 
     shape_amplitude: float = 0.1
@@ -153,33 +104,11 @@ class SyntheticConfig:
 
 @dataclass(frozen=True, eq=False)
 class SyntheticFace:
-    """One synthetic face and its ground truth.
-
-    Attributes
-    ----------
-    index : int
-        Position in the generated batch.
-    shape, animation : ndarray (14,), (65,)
-        True parameters ``s`` and ``a``.
-    active_units : tuple of int
-        Indices of the action units that are non-zero.
-    yaw, pitch, roll : float
-        True head pose, degrees.
-    camera : PinholeCamera
-        The true camera (pose and intrinsics).
-    v_true : ndarray (N, 3)
-        True deformed model ``v̄ + S·s + A·a`` (model coordinates).
-    clean_points : ndarray (n_points, 2)
-        Projected true feature-point vertices in scheme order (NaN rows: no vertex).
-    noise_pattern : ndarray (n_points, 2)
-        Standard-normal noise; the feature points at noise σ are ``clean_points + σ·pattern``.
-    noise_px : float
-        The face's default noise level σ.
-    resamples : int
-        Folded draws that were thrown away before this one.
-    jaw : {'silhouette', 'vertices'}
-        Where the jaw-line points were put (:class:`SyntheticConfig`); a fit of a silhouette
-        face should use ``contour="dynamic"``, of a vertices face ``contour="fixed"``.
+    """One synthetic face and its ground truth: the true parameters ``shape``, ``animation``
+    (``active_units`` non-zero), pose (``yaw``, ``pitch``, ``roll``, degrees), ``camera`` and mesh
+    ``v_true``; ``clean_points`` (scheme order, NaN rows: no vertex) and the unit ``noise_pattern``
+    (the points at σ are ``clean_points + σ·pattern``); ``noise_px``, ``resamples`` (folded draws
+    thrown away), ``jaw`` (:class:`SyntheticConfig`) and ``index`` in its batch.
     """
 
     index: int
@@ -214,44 +143,16 @@ class SyntheticFace:
 
 
 def max_displacement(units: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Largest displacement of any vertex per unit value of each unit: ``max_i ‖U_{i,:,j}‖``.
-
-    Parameters
-    ----------
-    units : ndarray (3N, K)
-        ``S`` or ``A`` (rows interleaved by vertex).
-
-    Returns
-    -------
-    ndarray (K,)
-        Model units per unit of parameter (CANDIDE-3: FAP units 1.0, AUVs 0.03-0.28, shape
-        units 0.05-0.2).
+    """``max_i ‖U_{i,:,j}‖`` of each unit of ``units`` (3N, K) (``S`` or ``A``): model units per
+    unit of parameter (CANDIDE-3: FAP units 1.0, AUVs 0.03-0.28, shape units 0.05-0.2).
     """
     return np.linalg.norm(np.asarray(units).reshape(n_vertices, 3, -1), axis=1).max(axis=0)
 
 
 def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: int = 100) -> np.ndarray:
-    """Per unit and direction, the largest displacement (≤ ``amplitude``) the unit alone can
-    cause without folding the mesh (``E_flip = 0``), on a grid of ``steps`` values.
-
-    Parameters
-    ----------
-    amplitude : float
-        Largest displacement considered (model units).
-    steps : int
-        Grid resolution: displacements ``amplitude·k/steps``, k = 1..steps.
-
-    Returns
-    -------
-    ndarray (K, 2)
-        ``[L⁺, L⁻]`` per unit: fold-free displacement towards positive and negative values
-        (the grid value before the first fold; 0 if the first step already folds).
-
-    Notes
-    -----
-    Computed afresh on every call (``2·K·steps`` fold tests, a few tenths of a second for
-    CANDIDE-3's shape and animation units together); :class:`SyntheticGenerator` computes
-    them once, when it is made.
+    """``[L⁺, L⁻]`` per unit (K, 2): the largest displacement (≤ ``amplitude``, on a grid of
+    ``steps``) each unit alone can cause in either direction without folding the mesh (0 if the
+    first step folds).
     """
     M = model.S if which == "shape" else model.A
     n = model.n_vertices
@@ -279,27 +180,10 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
 
 
 class SyntheticGenerator:
-    """Draws the synthetic faces of one model, landmark scheme and configuration (steps 1-5 of
-    the module docstring), vectorised over faces.
-
-    Everything the faces share is computed once, when the generator is made: the unit
-    displacements ``d_j``, the fold-free limits ``L^±_j``, the neutral triangle normals
-    ``n(T̄_k)`` of ``E_flip``, the used vertices and, for ``jaw="silhouette"``, the fit's
-    dynamic-contour setup. :meth:`faces` then draws a batch: each face from its own random
-    stream, in the same order as :func:`generate_face` always has (parameters and their
-    redraws, pose and camera, noise), so a face does not depend on the batch it is drawn in;
-    the fold test of each round of draws and the head rotations are computed for the whole
-    batch at once.
-
-    Parameters
-    ----------
-    scheme : LandmarkScheme
-        Which vertices become feature points, in which order.
-
-    Raises
-    ------
-    InputError
-        Bad ranges (naming the field).
+    """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces;
+    what they share (unit displacements, fold-free limits, neutral normals, the contour setup) is
+    computed once. Each face is the one :func:`generate_face` draws from the same seed, bit for
+    bit. InputError naming the field for bad ranges.
     """
 
     #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
@@ -348,13 +232,9 @@ class SyntheticGenerator:
         return s, a, tuple(int(i) for i in active)
 
     def _fold_free(self, v_hat: np.ndarray) -> np.ndarray:
-        """``E_flip(v̂) = 0`` (step 3) for a batch of meshes (B, N, 3): bool (B,).
-
-        A triangle is flipped when ``n(T̂_k)·n(T̄_k) < 0`` (:func:`candidefit.fit.prior.e_flip`),
-        which has the sign of ``c_k·n(T̄_k)`` with ``c_k = e1 × e2`` the unnormalised normal;
-        that is tested here, with the neutral normals computed once. A mesh with a triangle
-        where ``|c_k·n(T̄_k)|`` is within rounding of 0 (``≤ 1e-9·‖e1‖₁‖e2‖₁``) is decided by
-        ``e_flip`` itself, so the outcome is always ``e_flip``'s."""
+        """``E_flip(v̂) = 0`` for a batch of meshes (B, N, 3): bool (B,), tested on the sign of
+        ``c_k·n(T̄_k)`` (``c = e1 × e2``), a triangle within rounding of 0 decided by ``e_flip`` itself.
+        """
         i0, i1, i2 = self._tri
         p0 = v_hat[:, i0]
         e1, e2 = v_hat[:, i1] - p0, v_hat[:, i2] - p0  # (B, T, 3)
@@ -390,19 +270,8 @@ class SyntheticGenerator:
                          f"{cfg.animation_amplitude}) or the number of active action units")
 
     def faces(self, seeds, first_index: int = 0) -> list[SyntheticFace]:
-        """Draw one face per seed.
-
-        Parameters
-        ----------
-        seeds : sequence of int, SeedSequence or Generator
-            The faces' random streams (e.g. :func:`face_seeds`).
-        first_index : int
-            :attr:`SyntheticFace.index` of the first face; the others follow.
-
-        Raises
-        ------
-        InputError
-            No fold-free mesh in ``max_resample + 1`` draws (amplitudes too large).
+        """One face per seed (e.g. :func:`face_seeds`), indexed from ``first_index``; InputError when
+        no fold-free mesh is found in ``max_resample + 1`` draws.
         """
         seeds = list(seeds)
         out: list[SyntheticFace] = []
@@ -462,30 +331,10 @@ class SyntheticGenerator:
 
 def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: SyntheticConfig | None = None,
                   index: int = 0) -> SyntheticFace:
-    """Draw one synthetic face (steps 1-5 of the module docstring).
-
-    Parameters
-    ----------
-    scheme : LandmarkScheme
-        Which vertices become feature points, in which order.
-    seed : int, SeedSequence or Generator
-        The face's random stream.
-    index : int
-        Stored in the face (its position in a batch).
-
-    Raises
-    ------
-    InputError
-        Bad ranges, or no fold-free mesh in ``max_resample + 1`` draws (amplitudes too large).
-
-    Notes
-    -----
-    Each call makes a new :class:`SyntheticGenerator`, so it recomputes what all faces share
-    (the fold-free limits :func:`fold_free_limits` and, for ``jaw="silhouette"``, the contour
-    setup): about half a second, against a few milliseconds for the face itself. To draw many
-    faces, hold one :class:`SyntheticGenerator` (:meth:`SyntheticGenerator.face`,
-    :meth:`SyntheticGenerator.faces`) or call :func:`generate_faces`; the faces are the same,
-    bit for bit.
+    """Draw one synthetic face from ``seed`` (an int, SeedSequence or Generator); ``index`` is
+    stored in it. Makes a new :class:`SyntheticGenerator` (about 0.5 s): hold one, or call
+    :func:`generate_faces`, for many. InputError for bad ranges or no fold-free mesh in
+    ``max_resample + 1`` draws.
     """
     return SyntheticGenerator(model, scheme, config).face(seed, index)
 
