@@ -1,11 +1,7 @@
-"""The photos of a folder through both detectors: dlib (iBUG 68) and MediaPipe Face Mesh (478 points).
-
-``candidefit evaluate --data real --detector mediapipe`` prints this comparison: for every photo
-and detector, the faces found, the time per stage (face detection, landmarks, fit), the landmark
-error against the photo's ``.pts`` annotation where there is one (at the iBUG-equivalent points:
-the points of the two schemes paired with the same CANDIDE-3 vertex,
-:func:`candidefit.fit.schemes.shared_vertex_points`), and the fit's reprojection RMSE and
-``e_flip`` (DLT-S-lambda, the chosen face).
+"""The photos of a folder through dlib (iBUG 68) and MediaPipe Face Mesh (478 points), as
+``candidefit evaluate --data real --detector mediapipe`` prints it: faces found, time per stage,
+the landmark error against the ``.pts`` annotation at the iBUG-equivalent points
+(:func:`~candidefit.fit.schemes.shared_vertex_points`), and the DLT-S-lambda fit's RMSE and ``e_flip``.
 """
 
 from __future__ import annotations
@@ -24,22 +20,9 @@ __all__ = ["compare_detectors", "landmark_error"]
 
 
 def landmark_error(detected: np.ndarray, scheme: str, annotation: np.ndarray) -> dict[str, float]:
-    """Error of detected landmarks against an iBUG-68 annotation at the iBUG-equivalent points.
-
-    Parameters
-    ----------
-    detected : ndarray, shape (n_points, 2)
-        The detection's landmarks in ``scheme``.
-    scheme : str
-        The detection's scheme (``'ibug68'``, ``'mediapipe478'``, ...).
-    annotation : ndarray, shape (68, 2)
-        The iBUG-68 annotation (pixels).
-
-    Returns
-    -------
-    dict
-        ``points`` (how many compared), ``median`` and ``mean`` distance divided by the
-        annotation's outer-eye-corner distance (points 36-45).
+    """``points`` (how many compared), ``median`` and ``mean`` distance of ``detected`` (in
+    ``scheme``) to the iBUG-68 ``annotation`` at the iBUG-equivalent points, divided by the
+    annotation's outer-eye-corner distance.
     """
     pi, pd = shared_vertex_points(ibug68(), get_scheme(scheme))
     iod = float(np.linalg.norm(annotation[36] - annotation[45]))
@@ -49,23 +32,10 @@ def landmark_error(detected: np.ndarray, scheme: str, annotation: np.ndarray) ->
 
 def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, ...] = ("dlib", "mediapipe"),
                       warn=None) -> dict[str, Any]:
-    """Every photo of ``images`` through each detector, with its fit (module docstring).
-
-    Parameters
-    ----------
-    images : Path
-        Folder of photos (``.pts`` annotations beside some).
-    detectors : tuple of str
-        Names for :func:`candidefit.photo.detectors.make_detector`.
-    warn : callable(str), optional
-        Receives a line for a detector that is not installed (it is then left out).
-
-    Returns
-    -------
-    dict
-        ``rows``: one per photo and detector (``image``, ``detector``, ``scheme``, ``faces``,
-        ``detection_s``, ``landmarks_s``, ``fit_s``, ``landmark_error`` or None,
-        ``rmse_px``, ``e_flip``); ``detectors``: the names used.
+    """Every photo of ``images`` through each of ``detectors`` (one not installed: left out, with a
+    line to ``warn``), with its fit: ``rows`` (``image``, ``detector``, ``scheme``, ``faces``,
+    ``detection_s``, ``landmarks_s``, ``fit_s``, ``landmark_error`` or None, ``rmse_px``,
+    ``e_flip``) and ``detectors``.
     """
     from candidefit.evaluation.protocol import folder_photos
     from candidefit.io.landmarks import read_landmarks

@@ -1,8 +1,5 @@
-"""The summary of ``candidefit evaluate --data muct``: the paper's protocol side by side with
-the paper, every face, every camera, distributions, consistency and the issue's targets.
-
-:func:`summarise_muct` turns the records of :func:`candidefit.evaluation.protocol.run_evaluation` on
-MUCT faces into the JSON object of ``--json`` (docs/evaluation.md, "MUCT").
+"""The summary of ``candidefit evaluate --data muct`` (:func:`summarise_muct`): the paper's
+protocol beside the paper, every face, every camera, distributions, consistency and the targets.
 """
 
 from __future__ import annotations
@@ -206,22 +203,10 @@ def _targets(summary: dict, records) -> dict:
 
 
 def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
-    """The JSON object of ``candidefit evaluate --data muct``.
-
-    Parameters
-    ----------
-    records : sequence of FitRecord
-        With the pose and parameters (``with_params``).
-    info : dict
-        ``path``, ``skipped`` (warning lines), ``protocol`` (names of the paper-protocol faces
-        among those run), ``rows``.
-
-    Returns
-    -------
-    dict
-        ``faces``, ``skipped``, ``variants`` (per variant: the distribution and the
-        consistency keys ``identity_icc``, ``rig_yaw_sd_deg``, ``mirror_yaw_deg_median``, ...),
-        ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
+    """The JSON object of ``candidefit evaluate --data muct`` from the ``records`` (with pose and
+    parameters) and ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces,
+    ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
+    ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
     """
     from candidefit.evaluation.protocol import estimable_counts
     from candidefit.evaluation.synthetic import max_displacement

@@ -1,22 +1,11 @@
 """The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data.
 
-``../shared/muct/muct68.csv`` holds, per face, ``name``, ``tag`` and ``x00,y00 … x67,y67``:
-the first 68 MUCT points in pixels of a 480 × 640 image (origin top left), ``0,0`` where a
-point is unavailable (occluded or out of view). A name is ``iSSSLC-GX``: ``i`` (``ir`` for the
-horizontally mirrored, relabelled copy), subject ``SSS``, session/lighting letter ``L``
-(``q`` … ``z``), camera ``C`` (``a`` frontal, ``b``-``e`` other view points), gender ``G``
-(``m``/``f``), ``X`` = ``n`` no glasses, ``g`` glasses, or a digit (a few faces of the full data set,
-e.g. ``i001se-m2``, ``i003se-f3``, ``i201ve-m1``; ../shared/muct/README: "read ``X`` as one letter
-or digit"). The faces whose names differ only in the camera letter are one shot
-(:attr:`MuctName.shot`), those that differ only in ``i``/``ir`` one view (:attr:`MuctName.view`).
-
-:func:`read_muct` reads the file into :class:`MuctFace` objects (unavailable points as NaN, in
-the order of :func:`candidefit.fit.schemes.muct68`); a malformed row is skipped with one warning
-line naming the file and line, and counted (:attr:`MuctData.skipped`), never dropped silently.
-:data:`MUCT68_MIRROR`, :func:`mirror_landmarks` and :func:`mirror_face` give the mirror image
-of a face in the same point order (what the ``ir`` rows are; :func:`read_muct` warns about an
-``ir`` row that is not); :func:`select_faces` and
-:func:`paper_protocol_faces` pick the subsets of the evaluation (docs/evaluation.md, "MUCT").
+``../shared/muct/muct68.csv``: per face ``name``, ``tag`` and the first 68 points in pixels of a
+480 × 640 image (``0,0``: unavailable). A name is ``iSSSLC-GX`` (``ir``: the mirrored copy;
+subject, session letter, camera ``a``-``e``, gender, glasses mark; :class:`MuctName`).
+:func:`read_muct` reads it (unavailable points NaN, malformed rows skipped with one warning and
+counted); :func:`mirror_landmarks` / :func:`mirror_face` mirror a face in the same point order;
+:func:`select_faces` and :func:`paper_protocol_faces` pick the evaluation's subsets.
 """
 
 from __future__ import annotations
@@ -127,16 +116,8 @@ def parse_muct_name(name: str) -> MuctName | None:
 
 @dataclass(frozen=True, eq=False)
 class MuctFace:
-    """One MUCT face: its name, where it was read, and its 68 points.
-
-    Attributes
-    ----------
-    line : int
-        1-based line of the CSV file.
-    tag : int
-        MUCT's bit flags for the image.
-    landmarks : ndarray, shape (68, 2)
-        Pixels; NaN where the file has ``0,0`` (unavailable).
+    """One MUCT face: ``name``, ``info`` (:class:`MuctName`), its ``line`` in the file, MUCT's
+    ``tag`` bit flags and its ``landmarks`` (68, 2) in pixels, NaN where unavailable.
     """
 
     name: str
@@ -266,27 +247,16 @@ def _row_face(cells: list[str], line: int, header: list[str], col: dict[str, int
 
 def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
               warn: Callable[[str], None] | None = None) -> MuctData:
-    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``).
+    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``; default
+    :func:`default_muct_path`).
 
-    Every row that cannot be a face (a missing or extra column, a coordinate that is not a
-    number or lies outside the 480 × 640 image, a name that does not follow ``iSSSLC-GX`` or was
-    seen before, fewer than ``min_pairs`` available points among ``scheme``'s pairs) is skipped
-    with one warning line ``FILE:LINE: skipping row (NAME): reason`` (to ``warn``, default
-    :func:`warnings.warn`) and listed in :attr:`MuctData.skipped`. An ``ir`` row that is not the
-    mirror of its ``i`` row (:data:`MIRROR_TOLERANCE_PX`) is kept, with one warning line.
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        Default :func:`default_muct_path`.
-    scheme : LandmarkScheme, optional
-        Default :func:`candidefit.fit.schemes.muct68`.
-
-    Raises
-    ------
-    InputError
-        Naming the file (and line): unreadable or empty file, a header without ``name`` or one
-        of the 136 coordinate columns, or no face at all.
+    A row that cannot be a face (a missing or extra column, a coordinate not a number or outside
+    the image, a bad or repeated name, fewer than ``min_pairs`` available points among ``scheme``'s
+    pairs, default :func:`~candidefit.fit.schemes.muct68`) is skipped with one line ``FILE:LINE:
+    skipping row (NAME): reason`` to ``warn`` (default :func:`warnings.warn`) and listed in
+    :attr:`MuctData.skipped`; an ``ir`` row that is not its ``i`` row's mirror is kept, with a warning.
+    InputError naming the file (and line) for an unreadable or empty file, an incomplete header, or
+    no face at all.
     """
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
@@ -348,17 +318,8 @@ def _check_mirrors(faces: Sequence[MuctFace], path, warn) -> None:
 
 
 def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
-    """The points of the left-right mirrored image, in the same point order.
-
-    Point ``k`` of the result is the mirror ``x' = width − 1 − x`` of point
-    ``MUCT68_MIRROR[k]``: every index keeps its meaning (what the file's ``ir`` rows are).
-
-    Parameters
-    ----------
-    landmarks : array_like, shape (68, 2) or (B, 68, 2)
-        Pixels (NaN for unavailable points stays NaN).
-    width : int
-        Image width in pixels.
+    """The points of the left-right mirrored image (``width`` pixels wide) in the same point
+    order: point ``k`` is ``x' = width − 1 − x`` of point ``MUCT68_MIRROR[k]`` (NaN stays NaN).
     """
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.shape[-2:] != (_N_POINTS, 2):
@@ -384,15 +345,8 @@ def _order_key(face: MuctFace):
 
 
 def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None = None) -> list[MuctFace]:
-    """The faces of a subset, ordered by subject, session, camera, then original before mirror.
-
-    Parameters
-    ----------
-    subset : {'all', 'frontal'}
-        ``frontal``: camera ``a``, not mirrored (500 faces of the shared file).
-    n : int, optional
-        Keep the first ``n`` in that order (so a small run keeps each face's mirror and its
-        other cameras together).
+    """The faces of ``subset`` (``all``, or ``frontal``: camera ``a``, not mirrored) ordered by
+    subject, session, camera, original before mirror; the first ``n`` if given.
     """
     if subset not in MUCT_SUBSETS:
         raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
@@ -402,17 +356,8 @@ def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None =
 
 
 def paper_protocol_faces(faces: Iterable[MuctFace], n: int = PAPER_PROTOCOL_FACES) -> list[MuctFace]:
-    """The paper's protocol: ``n`` frontal faces, one per subject.
-
-    The first ``n`` subjects by number that have a camera-``a``, not mirrored face with all 68
-    points available; of each, the face of its first session letter. (The paper does not say
-    which 104 frontal faces it used; this choice is deterministic, counts no person twice, and
-    uses only complete annotations, as the paper's 49 points are always given.)
-
-    Returns
-    -------
-    list of MuctFace
-        At most ``n``, ordered by subject.
+    """The paper's protocol: the first ``n`` subjects' camera-``a``, not mirrored face with all 68
+    points, of their first session (deterministic, one per person; the paper does not say which).
     """
     first: dict[int, MuctFace] = {}
     for f in faces:

@@ -1,35 +1,11 @@
-"""The prior study (issue #9, item 4): which topology prior, at which weight, as the default.
-
-Every prior of :data:`candidefit.fit.prior.PRIORS` is run over a ``λ_t`` sweep with the proposed
-procedure (DLT-S-λ) on three sets of faces, next to the references A6-WP and DLT (no prior):
-
-- ``frontal``: the paper's protocol on MUCT (:func:`candidefit.evaluation.muct_data.paper_protocol_faces`,
-  104 frontal faces, one per subject);
-- ``cameras``: every face (all five cameras, originals and mirrored copies) of every
-  ``subject_step``-th MUCT subject, for the fold-free fraction over all view points and the
-  identity consistency;
-- ``synthetic``: seeded synthetic faces with ground truth (:mod:`candidefit.evaluation.synthetic`, default
-  ranges, jaw points on the silhouette, fitted with the dynamic contour), for ``vertex_mse``.
-
-Measures per configuration (mean over the faces unless said):
-
-``frontal_mse``
-    the paper's MSE (px²) on the frontal faces; ``frontal_below_a6_wp``: the fraction of them
-    on which it is lower than A6-WP's;
-``fold_free``
-    fraction of faces with ``e_flip = 0`` (frontal, cameras, synthetic);
-``identity_spread``, ``identity_icc``
-    :func:`identity_spread` and :func:`identity_icc` over the ``cameras`` faces (mirrored
-    faces' shapes mapped back): how much a subject's 14 shape parameters vary across its
-    images, relative to how much they vary across subjects (spread: lower is more consistent;
-    ICC: higher is);
-``vertex_mse``
-    the synthetic 3D error (model units², after similarity alignment, as in
-    :mod:`candidefit.evaluation.protocol`).
-
-:func:`write_prior_study` writes ``prior_study.json``, ``prior_study.md`` (the table) and
-``prior_pareto.png`` (with matplotlib: frontal MSE against the fold-free fraction and against
-``vertex_mse``, one line per prior over its ``λ_t`` sweep).
+"""The prior study (issue #9): every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t``
+sweep with DLT-S-λ (and the continuations and shape ridges of :data:`CONTINUATIONS` and
+:data:`SHAPE_RIDGE`, research settings passed as an :class:`~candidefit.fit.options.Experiment`),
+next to A6-WP and DLT, on 104 frontal MUCT faces (the paper's protocol), every face of every
+``subject_step``-th MUCT subject and seeded synthetic faces: the frontal MSE, fold-free
+fractions, identity spread and ICC, and ``vertex_mse`` (docs/research/code_notes.md,
+docs/research/priors.md). :func:`write_prior_study` writes the JSON, the Markdown table and the
+Pareto plot.
 """
 
 from __future__ import annotations
@@ -141,24 +117,9 @@ def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[Stud
 
 
 def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
-    """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))``: the spread of the shape
-    parameters over one subject's images relative to the spread of the subjects' means.
-
-    Parameters
-    ----------
-    shapes : ndarray (F, 14)
-        Fitted shape parameters of F faces.
-    subjects : sequence of length F
-        The subject of each face.
-    scale : ndarray (14,), optional
-        Per-unit scale (e.g. each unit's largest vertex displacement, so that every unit counts
-        in model units).
-
-    Returns
-    -------
-    float
-        0 when every subject's images give the same shape; 1 when they vary as much as the
-        subjects do; NaN with fewer than two subjects.
+    """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))`` of the ``shapes`` (F, 14) by
+    ``subjects``, each unit times ``scale`` if given: 0 when a subject's images give one shape, 1
+    when they vary as much as the subjects do, NaN with fewer than two subjects.
     """
     S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
     subj = np.asarray(subjects)
@@ -275,28 +236,9 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
                     subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
                     muct_path=None, progress: Callable[[int, int], None] | None = None,
                     frontal: int = 104) -> dict:
-    """Run every configuration on the three sets of faces (module docstring).
-
-    Parameters
-    ----------
-    configs : sequence of StudyConfig, optional
-        Default :func:`study_configs`.
-    subject_step : int
-        The ``cameras`` set: every face of every ``subject_step``-th MUCT subject.
-    trials, seed : int
-        Synthetic faces.
-    jobs : int
-        Worker processes (one configuration each at a time).
-    muct_path : path, optional
-        Default ``../shared/muct/muct68.csv``.
-    frontal : int
-        Number of frontal faces (the paper's protocol: 104).
-
-    Returns
-    -------
-    dict
-        ``rows`` (one per configuration, in order, with the measures of the module docstring),
-        ``frontal_below_a6_wp`` added per row, the set sizes and the settings.
+    """Run every configuration (default :func:`study_configs`) on the three sets of faces, ``jobs``
+    configurations at a time: ``rows`` (the measures per configuration, with
+    ``frontal_below_a6_wp``), the set sizes and the settings.
     """
     jobs = check_jobs(jobs)
     if subject_step < 1 or trials < 1:

@@ -1,18 +1,7 @@
-"""Tables, the Markdown report and the PNG plots of ``candidefit evaluate`` (matplotlib, Agg).
-
-:func:`write_report` writes into a folder (every file atomically):
-
-- ``report.md`` — the protocol, the main table, the sweeps, the comparison with the paper;
-- ``results.json`` — the summary (the ``--json`` object);
-- ``records.csv`` — one row per face and fit configuration;
-- ``boxplots.png`` (MSE and ``E_flip`` per variant, the paper's Fig. 4), ``lambda_t.png``,
-  ``lambda_c.png`` (number of subsets, MSE, ``E_flip``), ``noise.png`` (synthetic: MSE and
-  vertex error against pixel noise) and ``per_face.png`` (A-WP, DLT-S, DLT-S-λ per face, the
-  paper's Fig. 5).
-
-On real data the tables, the comparison with the paper and the sweeps are given per group of
-faces (``annotated``, ``dlib``); the box plots and sweep plots draw the groups side by side and
-the per-face plot names each face.
+"""The Markdown report, tables and PNG plots of ``candidefit evaluate`` (matplotlib, Agg):
+:func:`write_report` writes ``report.md``, ``results.json``, ``records.csv``, ``boxplots.png``
+(the paper's Fig. 4), ``lambda_t.png``, ``lambda_c.png``, ``noise.png`` and ``per_face.png``
+(Fig. 5), on real data per group of faces (``annotated``, ``dlib``).
 """
 
 from __future__ import annotations
@@ -406,19 +395,8 @@ def _comparison_lines(block: dict) -> list[str]:
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """Write report.md, results.json, records.csv and the PNG plots into ``out_dir``.
-
-    Parameters
-    ----------
-    out_dir : path
-        Created if missing.
-    command : str, optional
-        The command line that produced the run (quoted in the report).
-
-    Returns
-    -------
-    list of Path
-        The files written.
+    """Write the report's files into ``out_dir`` (created if missing, every file atomically;
+    ``command``: the command line, quoted in the report) and return their paths.
     """
     if result.summary.get("data") == "muct":
         return write_muct_report(result, out_dir, command)
