@@ -63,22 +63,9 @@ def _contour_candidates(model: CandideModel, basis: np.ndarray, outline_edges: n
 
 
 def projected_outline(setup: FitSetup, camera, p: np.ndarray):
-    """The model outline (the jaw-line candidate edges of
-    :func:`candidefit.model.outline.jaw_outline_edges`) projected
-    by ``camera`` at parameters ``p``.
-
-    Returns
-    -------
-    idx : ndarray
-        Positions (in the setup's pairs) of the contour points.
-    ov : ndarray
-        The outline's vertices; ``E`` numbers them.
-    E : ndarray (E, 2)
-        The outline edges, as indices into ``ov``.
-    allowed : ndarray of bool (len(idx), E)
-        Which edges each contour point may lie on (its side of the face).
-    x2 : ndarray (len(ov), 2)
-        The projected outline vertices, pixels.
+    """``(idx, ov, E, allowed, x2)``: the contour points' positions among the pairs, the outline's
+    vertices and edges (:func:`candidefit.model.outline.jaw_outline_edges`), the edges each contour
+    point may lie on, and the outline vertices projected by ``camera`` at ``p`` (pixels).
     """
     idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
     x2 = camera.project(outline_points((v_bar_o, basis_o, *setup.outline_columns),  # a VertexBasis
@@ -99,27 +86,9 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
 
 
 def silhouette_points(setup: FitSetup, camera, p: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """Where the jaw-line points lie on the projected outline of the face (its silhouette).
-
-    For each contour point, the ray from the projected face ``centre`` through the projection
-    of the point's own vertex is followed outwards; the point is the farthest crossing of that
-    ray with the projected outline (:func:`projected_outline`, the edges the point may lie on),
-    i.e. where the ray leaves the face. Without a crossing it stays at its vertex.
-
-    Parameters
-    ----------
-    camera
-        Projects model points (N, 3) to pixels.
-    p : ndarray (K,)
-        The parameters ``[s; a]`` of the face.
-    centre : ndarray (2,)
-        The face centre in the image, pixels.
-
-    Returns
-    -------
-    ndarray (len(idx), 2)
-        The silhouette points of the setup's contour points (in the order of
-        ``projected_outline(...)[0]``), pixels.
+    """Where the contour points lie on the projected outline (the silhouette): along the ray from
+    the face ``centre`` (pixels) through each point's projected vertex, the farthest crossing with
+    the edges it may lie on (none: at its vertex); in the order of ``projected_outline(...)[0]``.
     """
     idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
     if idx.size == 0:

@@ -68,23 +68,10 @@ MAX_ITERATIONS_MAX = 100_000
 
 @dataclass(frozen=True)
 class Method:
-    """A fitting procedure.
-
-    Attributes
-    ----------
-    camera : {'projective', 'pinhole', 'weak'}
-        The method's camera (A/A6 report the weak-perspective camera of their linear fit).
-    subsets : bool
-        Estimate the correlation subsets ``U_k`` in turn (else all parameters in one block).
-    prior : bool
-        Add the topology-preserving prior ``λ_t·g`` (Eq. 9).
-    action_units : {'estimable', 'a6'}
-        Which action parameters may be estimated.
-    procedure : {'alternating', 'joint', 'linear'}
-        ``alternating``: camera and parameter (subset) steps in turn (Grasshof et al.);
-        ``joint``: Ahlberg's scheme, camera and parameters in one joint solve, then again with
-        the shape fixed; ``linear``: Ahlberg's Eq. 5 (linearised rotation, orthographic), the
-        same two stages as linear least squares.
+    """A fitting procedure: its ``camera`` (A/A6 report the weak-perspective camera of their linear
+    fit), whether it estimates the ``subsets`` ``U_k`` in turn, adds the ``prior`` ``λ_t·g``, which
+    ``action_units`` it may estimate (``estimable`` or ``a6``) and its ``procedure``
+    (:mod:`candidefit.fit.procedures`).
     """
 
     name: str
@@ -307,23 +294,9 @@ def _real_option(value, name: str) -> float:
 
 
 def merge_options(options: FitOptions | None = None, overrides: dict | None = None) -> FitOptions:
-    """``options`` (default :class:`FitOptions`) with the keyword ``overrides``, validated.
-
-    Parameters
-    ----------
-    overrides : dict, optional
-        Field names of :class:`FitOptions` and their values.
-
-    Returns
-    -------
-    FitOptions
-        Validated (:meth:`FitOptions.validated`).
-
-    Raises
-    ------
-    InputError
-        ``options`` is not a FitOptions, an override is not a field (``param`` = its name), or
-        an option is bad.
+    """``options`` (default :class:`FitOptions`) with the field ``overrides``, validated; InputError
+    for an ``options`` that is not a FitOptions, an unknown field (``param`` = its name) or a bad
+    value.
     """
     kwargs = dict(overrides or {})
     if options is not None and not isinstance(options, FitOptions):

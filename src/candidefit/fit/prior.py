@@ -1,19 +1,11 @@
-"""The topology-preserving prior and the mesh-folding measures.
+"""The topology prior and the mesh-folding measures.
 
-``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9 of Grasshof et al.): the summed squared difference
-between the unit normals of the deformed triangles ``T̂_k`` (of ``v̂ = v̄ + S·s + A·a``, before
-the global transform) and those of the neutral model ``T̄_k``. Because ``v̂`` is linear in the
-parameters, every triangle edge is too, and the normals' derivatives are closed-form.
-
-``e_flip`` counts the triangles whose normal turned by more than 90° from the neutral model
-(``n̂_k · n̄_k < 0``); ``e_flipw`` sums the areas of those triangles (deformed, model units²).
-
-The solver of :mod:`candidefit.fit` uses a prior through the :class:`PriorTerm` protocol
-(residuals, their analytic Jacobian, the fold count), selected by name (:data:`PRIORS`,
-``FitOptions.prior``): :class:`NormalsPrior` (Eq. 9, the default), :class:`NormalsHingePrior`
-(Eq. 9 plus a squared hinge on turns past ``θ₀``), :class:`AreaNormalsPrior` (Eq. 9 weighted by
-the neutral areas) and :class:`TurnHingePrior` (the hinge alone). docs/estimator.md compares
-them.
+``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9 of Grasshof et al.): the squared differences of the
+deformed and neutral triangles' unit normals (``v̂`` is linear in the parameters, so the normals'
+derivatives are closed-form). ``e_flip`` counts the triangles turned by more than 90°
+(``n̂_k·n̄_k < 0``), ``e_flipw`` sums their areas. The solver takes a :class:`PriorTerm` by name
+(:data:`PRIORS`, ``FitOptions.prior``): ``normals`` (Eq. 9, default), ``normals-hinge``,
+``area-normals``, ``turn-hinge`` (docs/estimator.md compares them).
 """
 
 from __future__ import annotations
@@ -49,13 +41,7 @@ def _edges(vertices: np.ndarray, triangles: np.ndarray):
 
 
 def triangle_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Unit normals ``n(T_k) = (e1 × e2)/‖e1 × e2‖`` of every triangle.
-
-    Returns
-    -------
-    ndarray, shape (T, 3) or (B, T, 3)
-        Unit normals (a degenerate triangle gets the zero vector).
-    """
+    """Unit normals ``(e1 × e2)/‖e1 × e2‖`` of every triangle, (T, 3) or (B, T, 3) (degenerate: zero)."""
     e1, e2 = _edges(np.asarray(vertices, dtype=float), triangles)
     c = np.cross(e1, e2)
     norm = np.linalg.norm(c, axis=-1, keepdims=True)
@@ -93,24 +79,9 @@ def e_flipw(v_hat: np.ndarray, v_bar: np.ndarray, triangles: np.ndarray) -> floa
 
 @dataclass(frozen=True, eq=False)
 class TopologyPrior:
-    """Eq. 9 as least-squares residuals ``r = n(T̂) − n(T̄)`` (3T values) with their Jacobian.
-
-    Precomputes, for a parameter basis ``B`` (3N x K, e.g. ``[S | A]``), the edge displacements
-    of every triangle per parameter, so that residuals and the Jacobian with respect to any
-    subset of the parameters cost O(|U|·T) NumPy work.
-
-    Attributes
-    ----------
-    n_bar : ndarray (T, 3)
-        Neutral unit normals ``n(T̄_k)``.
-    e1_bar, e2_bar : ndarray (T, 3)
-        Neutral triangle edges.
-    de1, de2 : ndarray (K, T, 3)
-        Change of the edges per unit of each parameter.
-    area_bar : ndarray (T,), optional
-        Neutral triangle areas (:meth:`from_basis` sets them); None weights every triangle alike.
-    columns : TriangleColumns
-        Made from ``de1, de2``: each triangle's parameters and edge changes (its sparsity).
+    """Eq. 9 with the edge displacements of every triangle per parameter of a basis ``B`` (3N × K)
+    precomputed: ``n_bar``, ``e1_bar``/``e2_bar`` (neutral), ``de1``/``de2`` (K, T, 3),
+    ``area_bar`` and their sparsity ``columns`` (:class:`~candidefit.fit.kernels.TriangleColumns`).
     """
 
     triangles: np.ndarray
@@ -190,25 +161,11 @@ def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
 
 
 class PriorTerm:
-    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` over the deformed triangles, as least-squares
-    residuals ``r`` with their analytic Jacobian, for the Gauss–Newton solver of Eq. 10.
-
-    Every term is one of a family: per triangle ``k``, the residuals ``w_k·(n̂_k − n̄_k)`` (3)
-    and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (1), given by :attr:`weights` ``(w, w_h, cos θ₀)``;
-    the solver's compiled kernels (:mod:`candidefit.fit.kernels`) take the value, the
-    Jacobian ``∂r/∂p`` (through ``∂n̂_k/∂p``) and the normal equations from them. Subclasses
-    set :attr:`weights` and write their residuals in :meth:`residuals` (the plain formula);
-    the fold count (``e_flip``, Eq. of :func:`e_flip`) is common to all. Triangles are given
-    by their edges ``e1, e2`` (T, 3) (of ``v̂ = v̄ + S·s + A·a``); ``tri`` selects a subset.
-
-    Attributes
-    ----------
-    n_bar : ndarray (T, 3)
-        Neutral unit normals ``n(T̄_k)``.
-    area_bar : ndarray (T,)
-        Neutral triangle areas.
-    weights : (ndarray (T,), float, float)
-        ``(w, w_h, cos θ₀)`` of the residual family.
+    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` as least-squares residuals of the deformed triangles
+    (edges ``e1, e2`` (T, 3); ``tri`` a subset), one of a family per triangle:
+    ``w_k·(n̂_k − n̄_k)`` and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)``, given by :attr:`weights`
+    ``(w, w_h, cos θ₀)``, from which the compiled kernels take value, Jacobian and normal
+    equations; :meth:`residuals` is the plain formula.
     """
 
     name = ""
@@ -272,16 +229,8 @@ class AreaNormalsPrior(PriorTerm):
 
 
 class TurnHingePrior(PriorTerm):
-    """A prior on folding itself: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²``, zero for every
-    triangle whose normal turned by less than ``θ₀`` from the neutral one and growing
-    quadratically past it (a fold is a turn past 90°). Residuals
-    ``r_k = max(0, cos θ₀ − n̂_k·n̄_k)`` (one per triangle), Jacobian ``−n̄_kᵀ ∂n̂_k/∂p`` where
-    ``r_k > 0``, else 0 (the squared hinge is continuously differentiable).
-
-    Parameters
-    ----------
-    angle_deg : float
-        The free turn ``θ₀``, degrees in (0, 90].
+    """A prior on folding alone: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²`` (``θ₀ = angle_deg``), zero
+    below the free turn ``θ₀`` and quadratic past it.
     """
 
     name = "turn-hinge"
@@ -300,20 +249,8 @@ class TurnHingePrior(PriorTerm):
 
 
 class NormalsHingePrior(PriorTerm):
-    """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``.
-
-    The first term (the paper's) keeps the mesh smooth and the 3D shape plausible at a weight
-    low enough to fit the landmarks closely; the second, zero until a normal has turned by
-    ``θ₀``, stops the turns that would fold a triangle (past 90°). Residuals: the 3 of
-    :class:`NormalsPrior` and ``√β·max(0, cos θ₀ − n̂_k·n̄_k)`` per triangle; Jacobians
-    ``∂n̂_k/∂p`` and ``−√β·n̄_kᵀ ∂n̂_k/∂p`` (where the hinge is active, else 0).
-
-    Parameters
-    ----------
-    angle_deg : float
-        ``θ₀``, degrees in (0, 90].
-    hinge_weight : float
-        ``β`` (relative to the Eq. 9 term).
+    """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``
+    (``θ₀ = angle_deg``, ``β = hinge_weight``).
     """
 
     name = "normals-hinge"

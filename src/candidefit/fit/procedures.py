@@ -1,15 +1,8 @@
-"""The procedures of the methods (``Method.procedure``): each takes the prepared problem and
-returns one :class:`FitState`.
-
-- ``alternating`` (Grasshof et al., DLT-S-λ and its relatives, WP-S): the camera and the
-  correlation subsets ``U_k`` (:mod:`candidefit.fit.subsets`) are estimated in turn, each
-  subset with the others held fixed, minimising Eq. 10 until the cost decreases by less than
-  ``tol`` (relative), with patience while the prior unfolds triangles.
-- ``joint`` (Ahlberg & Forchheimer 2003, A-WP/A6-WP, Eq. 8): camera and parameters in one
-  damped Gauss–Newton problem, then again with the shape fixed.
-- ``linear`` (Ahlberg 2001, A/A6, Eq. 5): linearised small rotation, orthographic, one linear
-  least-squares solve of everything, then one with the shape fixed; the reported camera is the
-  best weak-perspective camera of the fitted model points.
+"""The procedures of the methods (``Method.procedure``), each from a :class:`Problem` to a
+:class:`FitState`: ``alternating`` (Grasshof et al.: the camera and the subsets ``U_k`` in turn,
+Eq. 10), ``joint`` (Ahlberg & Forchheimer 2003, Eq. 8: camera and parameters in one damped
+Gauss–Newton problem, then with the shape fixed) and ``linear`` (Ahlberg 2001, Eq. 5: one linear
+least-squares solve, then with the shape fixed).
 """
 
 from __future__ import annotations
@@ -52,27 +45,10 @@ JOINT_TOL = 1e-6
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """One fit, validated and prepared: what a procedure needs.
-
-    Attributes
-    ----------
-    f : ndarray (n, 2)
-        The feature points with model vertices, pixels.
-    kind : {'projective', 'pinhole', 'weak'}
-        The camera of the fit.
-    p0 : ndarray (K,)
-        The start parameters ``[s; a]`` (zeros, a fixed shape, or a warm start's).
-    camera0 : camera or None
-        A warm start's camera of the same kind (else estimated from ``v̂_I(p0)``).
-    lambda_t : float
-        The prior weight used (:func:`candidefit.fit.fitting.effective_lambda`), 0 without prior.
-    term : PriorTerm
-        The prior ``g`` (``FitOptions.prior``).
-    lambda_s : float
-        The shape ridge's weight used (``Experiment.lambda_s`` scaled like ``lambda_t``), 0
-        without prior or ridge.
-    lambda_floor : float or None
-        ``Experiment.lambda_floor`` (the λ_t continuation), None: none.
+    """One fit, validated and prepared: the feature points ``f`` with model vertices, the camera
+    ``kind``, the start parameters ``p0`` and a warm start's ``camera0`` (None: estimated), the prior
+    weight used ``lambda_t`` (0 without prior) and term, and the research settings' effective
+    ``lambda_s`` and ``lambda_floor`` (:class:`~candidefit.fit.options.Experiment`).
     """
 
     setup: FitSetup
@@ -90,22 +66,9 @@ class Problem:
 
 @dataclass
 class FitState:
-    """What a procedure found.
-
-    Attributes
-    ----------
-    camera
-        The fitted camera.
-    p : ndarray (K,)
-        The parameters ``[s; a]``.
-    model_points : ndarray (n, 3)
-        The model points of the feature points (``v̂`` at the correspondences).
-    correspondences : _Corr
-        The feature points' model points as mesh positions (vertex pairs and weights).
-    history : list of float
-        The cost after every iteration, the start first.
-    lambda_used : float
-        The prior weight the state was fitted with (after the λ_t continuation).
+    """What a procedure found: the camera, the parameters ``p``, the feature points'
+    ``model_points`` and ``correspondences``, the cost ``history`` (the start first), the iteration
+    count, convergence and the prior weight ``lambda_used`` (after a λ_t continuation).
     """
 
     camera: Any
@@ -299,19 +262,9 @@ WEAK_REFINE = StoppingRule(max_steps=50, max_tries=8, rtol=1e-6, mu0=1e-3, mu_mi
 
 
 def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
-    """The weak-perspective camera minimising ``Σ‖P_wp(X_i) − f_i‖²`` (the landmark term of
-    Eq. 10 for fixed model points): ``start`` or the closed-form estimate (H&Z Algorithm 7.2),
-    refined by damped Gauss–Newton steps (:func:`candidefit.geometry.gauss_newton.refine_camera`,
-    rule :data:`WEAK_REFINE`, the fit's compiled Cholesky as the linear solve).
-
-    Parameters
-    ----------
-    X : ndarray (n, 3)
-        Model points.
-    f : ndarray (n, 2)
-        Their image points, pixels.
-    start : WeakPerspectiveCamera, optional
-        The camera to refine (default: :func:`candidefit.geometry.estimate_weak_perspective`).
+    """The weak-perspective camera minimising ``Σ‖P_wp(X_i) − f_i‖²`` for fixed model points ``X``:
+    ``start`` (default: the closed-form estimate, H&Z Alg. 7.2) refined by
+    :func:`~candidefit.geometry.gauss_newton.refine_camera` (rule :data:`WEAK_REFINE`).
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
     flat, ptr = block_columns([np.arange(0)], cam.n_params)

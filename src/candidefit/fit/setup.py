@@ -29,44 +29,14 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class FitSetup:
-    """What a fit needs that depends only on the model, the scheme and the method.
-
-    Attributes
-    ----------
-    basis : ndarray (N, 3, K)
-        ``[S | A]`` reshaped per vertex; parameter vector ``p = [s; a]`` (K = 14 + 65).
-    blocks : tuple of ndarray
-        Parameter indices (into ``p``) estimated together, in order.
-    free : ndarray
-        All estimated parameter indices.
-    point_indices, vertex_indices, contour : ndarray
-        The scheme's pairs after the contour treatment.
-    edge_vertices, edge_t : ndarray
-        Keyword-only: the second vertex and weight of each of those pairs (a point between two
-        vertices, :attr:`candidefit.fit.schemes.LandmarkScheme.edge_t`; 0 at its vertex).
-    contour_mode : str
-        The options' contour treatment.
-    outline_edges : ndarray (E, 2)
-        The model's jaw-line outline edges.
-    block_local : tuple of ndarray
-        :attr:`blocks` as positions in :attr:`free`.
-    spans_3d : bool
-        Whether the paired vertices span 3D.
-    free_triangles, contour_candidates, free_basis, prior_columns
-        Keyword-only: the triangles the free parameters move, the dynamic contour's
-        precomputation (:data:`~candidefit.fit.contour.ContourCandidates`), ``basis[:, :, free]``
-        and the edge changes per free parameter of the moved triangles, in their per-triangle
-        sparsity (:class:`~candidefit.fit.kernels.TriangleColumns`).
-    basis_columns, free_basis_columns, outline_columns : (ndarray, ndarray)
-        Keyword-only: each vertex's nonzero columns (:func:`~candidefit.fit.kernels.vertex_columns`)
-        of :attr:`basis`, :attr:`free_basis` and the outline vertices' basis.
-    shape_ridge_weights : ndarray (F,)
-        ``d_j²`` (``d_j`` the largest vertex displacement of shape unit ``j``) of the free shape
-        parameters, 0 for the action parameters: the shape ridge's weights per unit of ``λ_s``.
-    block_columns : dict
-        Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
-        (:func:`block_columns`) with the first ``nc`` camera columns, by ``(nc, block)`` (made on
-        first use; block None: all of them).
+    """What a fit needs that depends only on the model, the scheme and the method (made once per
+    Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
+    parameters estimated together (``block_local``: as positions in ``free``, all estimated ones),
+    the scheme's pairs after the contour treatment (``contour_mode``), the jaw ``outline_edges``,
+    whether the pairs span 3D, and the precomputation of the kernels (keyword-only: the moved
+    triangles and their :class:`~candidefit.fit.kernels.TriangleColumns`, the contour candidates,
+    ``basis[:, :, free]``, each basis's nonzero columns, the shape ridge's ``d_j²`` and the
+    ``(cols, ptr)`` of the blocks by ``(nc, block)``, made on first use).
     """
 
     model: CandideModel
@@ -129,17 +99,9 @@ class FitSetup:
 
 def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
             fix_shape: bool = False) -> FitSetup:
-    """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subset and
-    contour choices (a :class:`candidefit.fit.fitter.Fitter` does it once for all its fits).
-
-    With ``fix_shape`` the shape parameters are not estimated (held at given values). A scheme
-    pairing a feature point with a vertex the model lacks (or no triangle uses) is refused here,
-    where scheme and model meet (:func:`candidefit.fit.schemes.check_scheme_vertices`).
-
-    Raises
-    ------
-    InputError
-        Naming the model file (the scheme needs a vertex the model does not have).
+    """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subsets and
+    contour (``fix_shape``: the shape held); InputError naming the model file when the scheme
+    needs a vertex it lacks.
     """
     method = get_method(options.method)
     check_scheme_vertices(scheme, model)

@@ -176,16 +176,11 @@ class _Solver:
 
     # iterations ------------------------------------------------------------------------------
     def iterate(self, cost: float | None = None, block: int | None = None) -> bool:
-        """One outer iteration: linearise, one damped Gauss–Newton step over the blocks (columns
-        of the free vector), accepted if it lowers Eq. 10
-        (:func:`candidefit.geometry.gauss_newton.damped_step`). The
-        normal equations, the block Gauss–Seidel step and the trial state (model points, edges,
-        prior, outline) are one compiled call per step tried
-        (:func:`candidefit.fit.kernels.linearized_step`, then
-        :func:`~candidefit.fit.kernels.trial_step` at a larger ``μ``); the camera's own methods
-        step and project. ``cost``: Eq. 10 at the current state, if the caller knows it; ``block``:
-        only this block of :attr:`FitSetup.block_local` (default all, in turn). Returns False if
-        no decrease could be found."""
+        """One outer iteration: linearise and take one damped Gauss–Newton step over the blocks (all,
+        or only ``block``), accepted if it lowers Eq. 10 (``cost``: its value now, if known); one
+        compiled call per step tried (:func:`~candidefit.fit.kernels.linearized_step`,
+        :func:`~candidefit.fit.kernels.trial_step`). False if no decrease was found.
+        """
         cam = self.camera
         nc = cam.n_params
         setup, lam, p = self.setup, self.lam, self.p

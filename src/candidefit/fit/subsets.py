@@ -1,13 +1,9 @@
-"""Estimable parameters and correlation-based parameter subsets ``U_k``.
+"""Estimable parameters and the correlation subsets ``U_k`` (Section 3 of Grasshof et al.).
 
-Section 3 of Grasshof et al.: only parameters that move at least one coordinate of a
-feature-point vertex can be estimated. Of those, parameters whose columns of ``A_I`` (the rows
-of ``A`` belonging to the vertices in ``I``) have Pearson correlation ``|C_A(i, j)| ≥ λ_c``
-must not be estimated together: they go into different subsets ``U_k``. The split is a graph
-colouring of the "too correlated" graph (one node per parameter, an edge where
-``|C_A(i, j)| ≥ λ_c``): each colour class is a subset. We colour with networkx's greedy
-colouring, trying a fixed list of strategies and keeping the one with the fewest colours
-(ties: the first in the list), so the split is deterministic.
+Only parameters that move a feature-point vertex can be estimated; of those, parameters whose
+columns of ``A_I`` correlate with ``|C_A(i, j)| ≥ λ_c`` go into different subsets: a colouring of
+the "too correlated" graph (networkx's greedy colouring, the strategy with the fewest colours
+of a fixed list, so the split is deterministic).
 """
 
 from __future__ import annotations
@@ -36,13 +32,7 @@ LAMBDA_C_DEFAULT = 0.3
 
 
 def check_lambda_c(lambda_c) -> float:
-    """``λ_c`` as a float in (0, 1] (the one validation of the correlation threshold).
-
-    Raises
-    ------
-    InputError
-        ``param='lambda_c'``: not a real number, or outside (0, 1].
-    """
+    """``λ_c`` as a float in (0, 1] (the one check of the threshold); InputError ``param='lambda_c'``."""
     if isinstance(lambda_c, (bool, np.bool_)) or not isinstance(lambda_c, numbers.Real):
         raise InputError(f"lambda_c must be a real number, got {lambda_c!r}", param="lambda_c")
     v = float(lambda_c)
@@ -87,19 +77,15 @@ def correlation_matrix(M: np.ndarray) -> np.ndarray:
 
 
 def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
-    """Split ``range(K)`` into subsets ``U_k`` with ``|C(i, j)| < λ_c`` inside each subset.
+    """Split ``range(K)`` into subsets ``U_k`` with ``|C(i, j)| < λ_c`` inside each (``C`` the
+    K × K correlation): disjoint, each sorted, ordered by their smallest element.
 
-    Parameters
-    ----------
-    C : ndarray (K, K)
-        Correlation matrix.
-    lambda_c : float
-        Threshold in (0, 1]: ``i`` and ``j`` may share a subset only if ``|C(i, j)| < λ_c``.
-
-    Returns
-    -------
-    list of list of int
-        Disjoint subsets covering ``range(K)``, each sorted, ordered by their smallest element.
+    >>> import numpy as np
+    >>> C = np.array([[1, 0.9, 0.1], [0.9, 1, 0.2], [0.1, 0.2, 1]])
+    >>> correlation_subsets(C, 0.5)  # units 0 and 1 correlate too much to share a subset
+    [[0, 2], [1]]
+    >>> correlation_subsets(C, 0.95)
+    [[0, 1, 2]]
     """
     import networkx as nx
 
@@ -123,22 +109,9 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
 
 @dataclass(frozen=True)
 class SubsetSplit:
-    """The estimable parameters of one unit matrix and their subsets ``U_k``.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Names of all units of the matrix.
-    estimable : tuple of int
-        Indices of the units that move at least one feature-point vertex.
-    non_estimable : tuple of int
-        The others.
-    subsets : tuple of tuple of int
-        The subsets ``U_k`` (unit indices into the whole matrix).
-    correlation : ndarray
-        ``C`` over the estimable columns (in the order of ``estimable``).
-    restricted : bool
-        True if the correlation was computed over the rows of ``I`` only.
+    """The estimable units of one unit matrix and their subsets: ``names`` (all units),
+    ``estimable`` and ``non_estimable`` indices, the ``subsets`` ``U_k``, the ``correlation`` ``C``
+    over the estimable columns and whether it was ``restricted`` to the rows of ``I``.
     """
 
     names: tuple[str, ...]
@@ -163,28 +136,20 @@ class SubsetSplit:
 
 def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAMBDA_C_DEFAULT,
                      restricted: bool = True, allowed=None, M_I: np.ndarray | None = None) -> SubsetSplit:
-    """Estimable units of ``M`` for the feature-point vertices ``I`` and their subsets ``U_k``.
+    """The estimable units of ``M`` (``S`` or ``A``, 3N × K) for the feature-point vertices ``I``
+    and their subsets ``U_k`` at ``lambda_c``.
 
-    Parameters
-    ----------
-    M : ndarray (3N, K)
-        ``S`` or ``A``.
-    vertex_indices : array_like of int
-        The vertices ``I`` that have feature points.
-    names : sequence of str
-        Unit names (K).
-    lambda_c : float
-        Correlation threshold.
-    restricted : bool
-        Correlate the columns of ``M_I`` (default; the poster's choice) instead of full columns
-        (the paper's figure).
-    allowed : array_like of int, optional
-        Restrict the estimation to these units (e.g. the six AUVs of the usual practice); the
-        others are reported as not estimated.
-    M_I : ndarray (3P, K), optional
-        The rows of the feature points when they are not all at vertices (points between two
-        vertices: :meth:`candidefit.fit.schemes.LandmarkScheme.pair_rows`); default
-        ``restrict_rows(M, vertex_indices)``.
+    ``restricted``: correlate the columns of ``M_I`` (default, the poster's choice) instead of the
+    full columns (the paper's figure); ``allowed``: only these units may be estimated (e.g. A6);
+    ``M_I``: the pairs' rows when points lie between two vertices
+    (:meth:`~candidefit.fit.schemes.LandmarkScheme.pair_rows`).
+
+    >>> from candidefit.fit.schemes import ibug68
+    >>> from candidefit.model.lookup import load_model
+    >>> m, s = load_model(), ibug68()
+    >>> a = split_parameters(m.A, s.vertex_indices, m.animation_unit_names, 0.3, M_I=s.pair_rows(m.A))
+    >>> len(a.estimable), len(a.subsets)  # 52 of the 65 action units, in 4 subsets
+    (52, 4)
     """
     if M_I is None:
         M_I = restrict_rows(M, vertex_indices)
