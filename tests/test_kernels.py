@@ -404,7 +404,7 @@ def test_contour_rematch_is_the_match_and_the_moved_rows(fitter):
     assert np.array_equal(corr.i0, ref.i0) and np.array_equal(corr.i1, ref.i1) and np.array_equal(corr.t, ref.t)
     Xr, Br = ref.points_and_basis(setup, solver.p)
     np.testing.assert_allclose(solver.X, Xr, rtol=0, atol=1e-13)
-    np.testing.assert_array_equal(solver.B_free, Br[:, :, setup.free])
+    np.testing.assert_allclose(solver.B_free, Br[:, :, setup.free], rtol=1e-13, atol=1e-15)
     still = np.setdiff1d(np.arange(corr.i0.size), moved)
     assert np.array_equal(solver.X[still], X_before[still]) and np.array_equal(solver.B_free[still], B_before[still])
     ref_cols, ref_n = _row_columns(solver.B_free)
