@@ -195,7 +195,7 @@ class _StudyWorker:
 
 def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     """The measures (module docstring) of one configuration, on the worker's faces."""
-    from candidefit.geometry.alignment import similarity_align
+    from candidefit.evaluation.protocol import vertex_mse
 
     model, kw = d.model, config.options()
     t0 = time.perf_counter()
@@ -206,8 +206,7 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     for face in d.synthetic:
         r = d.fitters.fit_landmarks(face.landmarks, d.ibug, model, image_size=face.image_size,
                                     contour=face.contour, **kw)
-        a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
-        vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
+        vmse.append(vertex_mse(r.mesh.v_hat[used], face.v_true[used]))
         smse.append(r.mse_px2)
         sflip.append(r.e_flip)
     ds = max_displacement(model.S, model.n_vertices)

@@ -319,18 +319,23 @@ def _params_of(res) -> dict:
             "animation": tuple(anim.tolist())}
 
 
+def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
+    """Mean squared 3D distance of the vertices ``v_hat`` to ``v_true`` (both (N, 3)) after the
+    least-squares similarity alignment of ``v_hat`` to ``v_true`` (model units²)."""
+    aligned = similarity_align(v_hat, v_true)
+    return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
+
+
 def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
                         d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
     extra = _params_of(res) if with_params else {}
     if face is not None:
         used = model.used_vertices
-        aligned = similarity_align(res.mesh.v_hat[used], face.v_true[used])
-        extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
+        extra["vertex_mse"] = vertex_mse(res.mesh.v_hat[used], face.v_true[used])
         extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
         extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
         extra["noise_floor"] = noise_floor(face, scheme, landmarks)
-        neutral = similarity_align(model.vertices[used], face.v_true[used])
-        extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
+        extra["neutral_vertex_mse"] = vertex_mse(model.vertices[used], face.v_true[used])
     return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
                      e_flipw=float(res.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
                      estimated_shape_units=len(res.parameters.estimated_shape),
