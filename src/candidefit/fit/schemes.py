@@ -490,9 +490,9 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
 
     Examples
     --------
-    >>> s = get_scheme("ibug68")
-    >>> s.n_points, len(s), int(s.contour.sum())
-    (68, 50, 9)
+    >>> scheme = get_scheme("ibug68")
+    >>> scheme.n_points, scheme.n_pairs, scheme.without_contour().n_pairs
+    (68, 50, 41)
     """
     scheme = _scheme_by_name(name_or_path, model)
     if model is not None:
@@ -550,3 +550,12 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
         return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
     raise InputError(f"unknown landmark scheme {str(name_or_path)!r}: use one of "
                      f"{', '.join(SCHEME_NAMES)} or a CSV file with header 'point,vertex[,contour]'")
+
+
+def __getattr__(name: str):
+    """The CSV reader and writer, kept importable from here (they live in :mod:`candidefit.fit.scheme_csv`)."""
+    if name in ("read_scheme_csv", "scheme_csv_text", "write_scheme_csv"):
+        from candidefit.fit import scheme_csv
+
+        return getattr(scheme_csv, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
