@@ -1,35 +1,11 @@
-"""The prior study (issue #9, item 4): which topology prior, at which weight, as the default.
-
-Every prior of :data:`candidefit.fit.prior.PRIORS` is run over a ``λ_t`` sweep with the proposed
-procedure (DLT-S-λ) on three sets of faces, next to the references A6-WP and DLT (no prior):
-
-- ``frontal``: the paper's protocol on MUCT (:func:`candidefit.evaluation.muct_data.paper_protocol_faces`,
-  104 frontal faces, one per subject);
-- ``cameras``: every face (all five cameras, originals and mirrored copies) of every
-  ``subject_step``-th MUCT subject, for the fold-free fraction over all view points and the
-  identity consistency;
-- ``synthetic``: seeded synthetic faces with ground truth (:mod:`candidefit.evaluation.synthetic`, default
-  ranges, jaw points on the silhouette, fitted with the dynamic contour), for ``vertex_mse``.
-
-Measures per configuration (mean over the faces unless said):
-
-``frontal_mse``
-    the paper's MSE (px²) on the frontal faces; ``frontal_below_a6_wp``: the fraction of them
-    on which it is lower than A6-WP's;
-``fold_free``
-    fraction of faces with ``e_flip = 0`` (frontal, cameras, synthetic);
-``identity_spread``, ``identity_icc``
-    :func:`identity_spread` and :func:`identity_icc` over the ``cameras`` faces (mirrored
-    faces' shapes mapped back): how much a subject's 14 shape parameters vary across its
-    images, relative to how much they vary across subjects (spread: lower is more consistent;
-    ICC: higher is);
-``vertex_mse``
-    the synthetic 3D error (model units², after similarity alignment, as in
-    :mod:`candidefit.evaluation.protocol`).
-
-:func:`write_prior_study` writes ``prior_study.json``, ``prior_study.md`` (the table) and
-``prior_pareto.png`` (with matplotlib: frontal MSE against the fold-free fraction and against
-``vertex_mse``, one line per prior over its ``λ_t`` sweep).
+"""The prior study (issue #9): every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t``
+sweep with DLT-S-λ (and the continuations and shape ridges of :data:`CONTINUATIONS` and
+:data:`SHAPE_RIDGE`, research settings passed as an :class:`~candidefit.fit.options.Experiment`),
+next to A6-WP and DLT, on 104 frontal MUCT faces (the paper's protocol), every face of every
+``subject_step``-th MUCT subject and seeded synthetic faces: the frontal MSE, fold-free
+fractions, identity spread and ICC, and ``vertex_mse`` (docs/research/code_notes.md,
+docs/research/priors.md). :func:`write_prior_study` writes the JSON, the Markdown table and the
+Pareto plot.
 """
 
 from __future__ import annotations
@@ -53,6 +29,7 @@ from candidefit.evaluation.synthetic import (
     max_displacement,
 )
 from candidefit.fit.fitter import Fitters
+from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -65,6 +42,7 @@ __all__ = [
     "PRIOR_SWEEPS",
     "CONTINUATIONS",
     "SHAPE_RIDGE",
+    "SHAPE_RIDGE_SETTING",
     "REFERENCES",
     "study_configs",
     "identity_spread",
@@ -83,13 +61,18 @@ PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
 }
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
-#: The shape ridge (FitOptions.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
-#: candidefit.fit.options.SHAPE_RIDGE_SETTING.
+#: The shape ridge (Experiment.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
+#: SHAPE_RIDGE_SETTING.
 SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
     ("normals-hinge", 4.5, 10.0, 0.0), ("normals-hinge", 4.5, 10.0, 500.0),
     ("normals-hinge", 4.5, 10.0, 1500.0), ("normals-hinge", 4.5, 10.0, 3000.0),
     ("normals", 5.0, None, 1000.0),
 )
+#: A shape-ridge setting for a closer 2D fit with the shape held steadier; not the default: it
+#: misses the MUCT targets on the current table, folds a MediaPipe-478 photo fit and makes
+#: tracked poses less steady (docs/research/priors.md). ``options`` and ``experiment`` of a Fitter.
+SHAPE_RIDGE_SETTING = {"options": {"prior": "normals-hinge", "lambda_t": 4.5},
+                       "experiment": Experiment(lambda_s=1500.0, hinge_weight=10.0)}
 #: The reference methods, without a prior.
 REFERENCES = ("A6-WP", "DLT")
 
@@ -109,13 +92,14 @@ class StudyConfig:
     prior_hinge_weight: float | None = None
 
     def options(self) -> dict:
-        """Keyword options of :func:`candidefit.fit.fitting.fit_landmarks` (every prior option
-        given, so that a row does not depend on FitOptions' defaults; ``prior_hinge_weight``
+        """Keyword arguments of :meth:`Fitters.fit_landmarks <candidefit.fit.fitter.Fitters.fit_landmarks>`:
+        the options (every prior option given, so that a row does not depend on FitOptions'
+        defaults) and the :class:`~candidefit.fit.options.Experiment` (``prior_hinge_weight``
         None: the prior's own ``β``)."""
         kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
-            kw.update(prior=self.prior, lambda_t=self.lambda_t, lambda_floor=self.lambda_floor,
-                      lambda_s=self.lambda_s, prior_hinge_weight=self.prior_hinge_weight)
+            kw.update(prior=self.prior, lambda_t=self.lambda_t,
+                      experiment=Experiment(self.lambda_floor, self.lambda_s, self.prior_hinge_weight))
         return kw
 
 
@@ -133,24 +117,9 @@ def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[Stud
 
 
 def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
-    """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))``: the spread of the shape
-    parameters over one subject's images relative to the spread of the subjects' means.
-
-    Parameters
-    ----------
-    shapes : ndarray (F, 14)
-        Fitted shape parameters of F faces.
-    subjects : sequence of length F
-        The subject of each face.
-    scale : ndarray (14,), optional
-        Per-unit scale (e.g. each unit's largest vertex displacement, so that every unit counts
-        in model units).
-
-    Returns
-    -------
-    float
-        0 when every subject's images give the same shape; 1 when they vary as much as the
-        subjects do; NaN with fewer than two subjects.
+    """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))`` of the ``shapes`` (F, 14) by
+    ``subjects``, each unit times ``scale`` if given: 0 when a subject's images give one shape, 1
+    when they vary as much as the subjects do, NaN with fewer than two subjects.
     """
     S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
     subj = np.asarray(subjects)
@@ -226,7 +195,7 @@ class _StudyWorker:
 
 def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     """The measures (module docstring) of one configuration, on the worker's faces."""
-    from candidefit.geometry.alignment import similarity_align
+    from candidefit.evaluation.protocol import vertex_mse
 
     model, kw = d.model, config.options()
     t0 = time.perf_counter()
@@ -237,8 +206,7 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     for face in d.synthetic:
         r = d.fitters.fit_landmarks(face.landmarks, d.ibug, model, image_size=face.image_size,
                                     contour=face.contour, **kw)
-        a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
-        vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
+        vmse.append(vertex_mse(r.mesh.v_hat[used], face.v_true[used]))
         smse.append(r.mse_px2)
         sflip.append(r.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
@@ -267,30 +235,9 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
                     subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
                     muct_path=None, progress: Callable[[int, int], None] | None = None,
                     frontal: int = 104) -> dict:
-    """Run every configuration on the three sets of faces (module docstring).
-
-    Parameters
-    ----------
-    model : CandideModel, optional
-    configs : sequence of StudyConfig, optional
-        Default :func:`study_configs`.
-    subject_step : int
-        The ``cameras`` set: every face of every ``subject_step``-th MUCT subject.
-    trials, seed : int
-        Synthetic faces.
-    jobs : int
-        Worker processes (one configuration each at a time).
-    muct_path : path, optional
-        Default ``../shared/muct/muct68.csv``.
-    progress : callable(done, total), optional
-    frontal : int
-        Number of frontal faces (the paper's protocol: 104).
-
-    Returns
-    -------
-    dict
-        ``rows`` (one per configuration, in order, with the measures of the module docstring),
-        ``frontal_below_a6_wp`` added per row, the set sizes and the settings.
+    """Run every configuration (default :func:`study_configs`) on the three sets of faces, ``jobs``
+    configurations at a time: ``rows`` (the measures per configuration, with
+    ``frontal_below_a6_wp``), the set sizes and the settings.
     """
     jobs = check_jobs(jobs)
     if subject_step < 1 or trials < 1:

@@ -1,51 +1,12 @@
-"""The evaluation of issue #4: every variant of the paper on synthetic and real faces.
+"""The evaluation (issue #4): every variant of the paper on synthetic, real and MUCT faces.
 
-For each face every *fit configuration* (variant, λ_t, λ_c, noise level) is run once with
-:func:`candidefit.fit.fitting.fit_landmarks`; one :class:`FitRecord` per (face, configuration)
-holds the metrics. A fit that raises is recorded as failed (``ok=False``, with the error),
-never dropped. :func:`summarise` turns the records into the JSON object of
-``candidefit evaluate --json``.
-
-Metrics
--------
-``mse_px2``
-    The paper's MSE: mean squared 2D distance (pixels²) between the feature points and their
-    fitted, projected model points.
-``noise_floor``
-    (synthetic) the same for the true model and camera, i.e. what fitting with the true
-    parameters gives (about ``2σ²``).
-``e_flip``, ``e_flipw``
-    Folded triangles of the fitted mesh and their summed area (:mod:`candidefit.fit.prior`).
-``vertex_mse``
-    (synthetic) mean squared 3D distance over the used vertices (104 for CANDIDE-3) between the
-    estimated ``v̂`` and the true deformed shape, in model units², after aligning the estimate
-    to the truth with the least-squares similarity transform (Umeyama 1991,
-    :func:`similarity_align`): the projective and weak-perspective cameras absorb a global
-    scale, rotation and translation of the shape, so these are not the shape's error.
-``neutral_vertex_mse``
-    (synthetic) ``neutral_vertex_mse`` is the same for the undeformed mean face ``v̄`` (the
-    error of estimating nothing), the reference a useful fit must beat.
-``shape_param_rmse``, ``animation_param_rmse``
-    (synthetic) RMS over all units of ``(p̂_j − p_j)·d_j``, the parameter error expressed as the
-    largest vertex displacement it causes (model units); units not estimated count with
-    ``p̂_j = 0``.
-
-Real faces come in *groups*: ``annotated`` (the ``.pts`` annotation beside an image, one
-face per image, named by the image file) and ``dlib`` (every face dlib detects in every image,
-its 68 landmarks, named ``<file>#<k>`` with ``k = 0`` the largest box). The summary gives every
-metric per group (``groups``) besides the pooled ``variants``.
-
-MUCT (``data="muct"``, the paper's data set, :mod:`candidefit.evaluation.muct_data`): every face of
-``../shared/muct/muct68.csv`` (or a subset), scheme ``muct68``, each face fitted with the
-pairs of its available points only (a per-face sub-scheme); the records also hold the pose and
-the parameters, and :func:`candidefit.evaluation.muct.summarise_muct` gives the summary (the
-paper's protocol, per camera, distributions, the consistency measures).
-
-Faces run in parallel over processes (``jobs``), through the map ``Fitter.fit_many`` runs on
-(:func:`candidefit.util.workers.map_in_workers`: each worker holds its Fitters, results in input
-order); face ``i``'s random stream is the ``i``-th child of ``SeedSequence(seed)`` and BLAS runs
-single-threaded in every worker (and in the calling process), so the results (all but the
-times) are identical for any ``jobs``.
+Every *fit configuration* (:class:`FitConfig`: variant, λ_t, λ_c, noise) is run once per face;
+one :class:`FitRecord` per (face, configuration) holds the metrics (``mse_px2``, ``e_flip``,
+``e_flipw``; synthetic: ``noise_floor``, ``vertex_mse`` after similarity alignment,
+``neutral_vertex_mse``, ``shape_param_rmse``, ``animation_param_rmse``), a failed fit is recorded,
+never dropped; :func:`summarise` makes the JSON of ``candidefit evaluate --json``. Faces run in
+worker processes with one seed each, so the results (but the times) are the same for any
+``jobs``. docs/research/code_notes.md defines the metrics and groups.
 """
 
 from __future__ import annotations
@@ -144,40 +105,15 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """The experiment (defaults: the issue's default synthetic protocol).
+    """The experiment (defaults: the default synthetic protocol).
 
-    Attributes
-    ----------
-    data : {'synthetic', 'real'}
-    trials : int
-        Number of synthetic faces (ignored for real data).
-    seed : int
-    noise_px : float
-        Pixel noise σ of the synthetic feature points (main table).
-    landmarks : {'ibug68', 'all'}
-        The landmark scheme (real data: ibug68 only, the ``.pts`` files' 68 points).
-    lambda_t, lambda_c : float
-        Prior weight and correlation threshold of the main table.
-    variants : tuple of str
-    jobs : int
-        Worker processes (1: in this process).
-    images : Path, optional
-        Folder of the real images (default :func:`default_images_dir`).
-    synthetic : SyntheticConfig
-        Ranges of the synthetic faces (its ``noise_px`` is replaced by ``noise_px``); its
-        ``jaw`` says where the jaw-line points are (default on the silhouette, fitted with the
-        dynamic contour; ``vertices``: at their fixed vertices, fitted with the fixed contour).
-    sweeps : bool
-        Run the λ_t, λ_c and noise sweeps.
-    lambda_t_sweep, lambda_c_sweep, noise_sweep : tuple of float
-    detect : bool
-        Real data: add the ``dlib`` group (every face dlib detects in every image).
-    muct : Path, optional
-        MUCT data: the landmark CSV file (default :func:`candidefit.evaluation.muct_data.default_muct_path`).
-    subset : {'all', 'frontal'}
-        MUCT data: every face, or camera ``a`` not mirrored.
-    faces : int, optional
-        MUCT data: only the first ``faces`` of the subset (:func:`candidefit.evaluation.muct_data.select_faces`).
+    ``data`` is ``synthetic``, ``real`` or ``muct``; ``trials`` synthetic faces (``synthetic``:
+    their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
+    ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
+    table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
+    :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
+    :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
+    ``frontal``) and ``faces`` (the first N) for MUCT data.
     """
 
     data: str = "synthetic"
@@ -217,6 +153,21 @@ class EvaluationConfig:
         if self.data == "real" and self.landmarks != "ibug68":
             raise InputError("landmarks all needs synthetic data (the .pts annotations have 68 points)",
                              param="landmarks")
+        self._check_weights()
+        check_jobs(self.jobs)  # the one check of jobs (candidefit.util.workers)
+        names = checked_variants(self.variants)
+        images = self.images
+        if self.data == "real":
+            images = Path(images) if images is not None else default_images_dir()
+            if not images.is_dir():
+                raise InputError("images: not a directory", images, param="images")
+        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
+        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
+                       noise_px=float(self.noise_px))
+
+    def _check_weights(self) -> None:
+        """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
         for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
@@ -230,17 +181,6 @@ class EvaluationConfig:
         for v in self.noise_sweep:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
-        check_jobs(self.jobs)  # the one check of jobs (candidefit.util.workers)
-        names = checked_variants(self.variants)
-        images = self.images
-        if self.data == "real":
-            images = Path(images) if images is not None else default_images_dir()
-            if not images.is_dir():
-                raise InputError("images: not a directory", images, param="images")
-        syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
-        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
-                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
-                       noise_px=float(self.noise_px))
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
@@ -379,18 +319,23 @@ def _params_of(res) -> dict:
             "animation": tuple(anim.tolist())}
 
 
+def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
+    """Mean squared 3D distance of the vertices ``v_hat`` to ``v_true`` (both (N, 3)) after the
+    least-squares similarity alignment of ``v_hat`` to ``v_true`` (model units²)."""
+    aligned = similarity_align(v_hat, v_true)
+    return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
+
+
 def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
                         d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
     extra = _params_of(res) if with_params else {}
     if face is not None:
         used = model.used_vertices
-        aligned = similarity_align(res.mesh.v_hat[used], face.v_true[used])
-        extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
+        extra["vertex_mse"] = vertex_mse(res.mesh.v_hat[used], face.v_true[used])
         extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
         extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
         extra["noise_floor"] = noise_floor(face, scheme, landmarks)
-        neutral = similarity_align(model.vertices[used], face.v_true[used])
-        extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
+        extra["neutral_vertex_mse"] = vertex_mse(model.vertices[used], face.v_true[used])
     return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
                      e_flipw=float(res.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
                      estimated_shape_units=len(res.parameters.estimated_shape),
@@ -450,46 +395,13 @@ def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
     return photos
 
 
-def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
-               warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder: the ``annotated`` group, then the ``dlib`` group.
+def _real_detector(detector, warn):
+    """The detector of :func:`real_faces` (``"auto"``: dlib's) and whether images can be read;
+    None, with one warning line, when dlib or OpenCV is missing."""
+    from importlib.util import find_spec
 
-    Every photo of the folder (:func:`folder_photos`) is read (sorted by name). Its ``.pts``
-    annotation, if there is one, gives a face of group ``annotated`` named by the file
-    (``einstein.jpg``); every face the detector finds that ``fit --all-faces`` would fit (score
-    at least :data:`candidefit.photo.detect.MIN_SCORE_DEFAULT`,
-    :func:`candidefit.photo.detect.select_faces`) gives a face of group ``dlib`` named
-    ``einstein.jpg#0``, ``#1``, ... (fit's pick first, then largest box first).
-
-    Parameters
-    ----------
-    images : Path
-        The folder.
-    scheme : LandmarkScheme
-        The 68-point iBUG scheme (annotations and detections are iBUG-68).
-    detector : LandmarkDetector, "auto" or None
-        "auto": one :class:`candidefit.photo.detect.DlibDetector` (default upsampling); None: no
-        ``dlib`` group.
-    warn : callable(str), optional
-        Receives one line per skipped file (unreadable image), one for the files that are not
-        photos (:func:`folder_photos`) and one if the ``dlib`` group is skipped because
-        dlib/OpenCV are not installed (default :func:`warnings.warn`).
-
-    Returns
-    -------
-    list of RealFace
-
-    Raises
-    ------
-    InputError
-        A malformed ``.pts`` (from :func:`candidefit.io.landmarks.read_landmarks`), or no annotated photo.
-    """
-    import warnings
-
-    from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detect import INSTALL_HINT
 
-    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if detector == "auto":
         try:
             from candidefit.photo.detect import DlibDetector
@@ -498,15 +410,36 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
         except InputError as exc:
             warn(f"dlib group skipped: {exc}")
             detector = None
-    from importlib.util import find_spec
-
-    from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
-    from candidefit.photo.imaging import read_image
-
     can_read = find_spec("cv2") is not None  # without OpenCV: annotations only, no image sizes
     if detector is not None and not can_read:
         warn(f"dlib group skipped: reading images needs OpenCV: {INSTALL_HINT}")
         detector = None
+    return detector, can_read
+
+
+def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
+               warn: Callable[[str], None] | None = None) -> list[RealFace]:
+    """The real faces of a folder's photos (:func:`folder_photos`, by name): the ``annotated``
+    group (a photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face
+    ``fit --all-faces`` would fit, named ``einstein.jpg#0``, ``#1``, ...).
+
+    ``detector``: "auto" (dlib), a LandmarkDetector, or None (no ``dlib`` group). ``warn``
+    (default :func:`warnings.warn`) receives one line per skipped file and one if the ``dlib``
+    group is skipped.
+
+    Raises
+    ------
+    InputError
+        A malformed ``.pts``, or no annotated photo.
+    """
+    import warnings
+
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
+    from candidefit.photo.imaging import read_image
+
+    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
+    detector, can_read = _real_detector(detector, warn)
     annotated, detected = [], []
     for img in folder_photos(Path(images), warn):
         pts = img.with_suffix(".pts")
@@ -527,9 +460,8 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
             except InputError as exc:
                 warn(f"no dlib faces from {img}: {exc.message}")
                 found = []
-            for k, det in enumerate(found):
-                detected.append(RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size,
-                                         "dlib", str(img)))
+            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib", str(img))
+                         for k, det in enumerate(found)]
     if not annotated:
         raise InputError("images: no annotated photo in the folder (an image with its .pts annotation beside it)",
                          images, param="images")
@@ -541,12 +473,9 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # ------------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
-    """What one worker of an evaluation holds (the ``state`` of
-    :func:`candidefit.util.workers.map_in_workers`): the model, its Fitters (one precomputed setup
-    per scheme and configuration) and the synthetic face generators (one per scheme and
-    synthetic configuration, made at their first face, so the fold-free limits are computed once
-    per worker, not once per face). ``warmed``: whether its first face was fitted once untimed
-    (the kernels loaded or compiled, the first setups made: not the time of a fit)."""
+    """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
+    at their first face); ``warmed``: its first face was fitted once untimed.
+    """
 
     def __init__(self, model: CandideModel):
         self.model = model
@@ -631,25 +560,9 @@ class EvaluationResult:
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    progress: Callable[[int, int], None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment.
-
-    Parameters
-    ----------
-    config : EvaluationConfig
-    model : CandideModel, optional
-        Default :func:`candidefit.model.lookup.load_model`.
-    progress : callable(done, total), optional
-        Called after each face.
-    detector : LandmarkDetector or "auto"
-        Real data with ``config.detect``: the detector of the ``dlib`` group ("auto": one
-        :class:`candidefit.photo.detect.DlibDetector`); detection runs in this process.
-    warn : callable(str), optional
-        Also receives each warning line (skipped files, skipped ``dlib`` group); the lines are
-        in ``summary["warnings"]`` either way.
-
-    Returns
-    -------
-    EvaluationResult
+    """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
+    group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
+    ``summary["warnings"]`` either way).
     """
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()

@@ -1,27 +1,14 @@
 """Compiled kernels (numba) of the solver's inner loop (Eq. 10): the normal equations of the
-landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value,
-and the dynamic contour's point-to-segment match.
+landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value and
+the dynamic contour's match; the only implementation of these steps.
 
-They are the only implementation of these steps (:mod:`candidefit.fit.solver`,
-:mod:`candidefit.fit.contour` and :class:`candidefit.fit.prior.PriorTerm` call them); the
-prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`, made once per
-:class:`~candidefit.fit.setup.FitSetup`): a triangle's edges depend on 7 of the 65 free
-parameters on average, at most 14, so ``JᵀJ`` of the prior costs ~7²·3 multiply-adds a triangle
-instead of 65²·3. Every kernel is compiled at its first call and cached on disk
-(``cache=True``: next to this file, or in numba's per-user cache directory when the package
-directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it.
-tests/test_kernels.py checks each against its plain (dense, NumPy) formula.
-
-Eq. 1 (``v̂ = v̄ + S·s + A·a``, :func:`candidefit.model.candide.deform` everywhere else) is
-written here a second time, compiled, in :func:`interpolate_rows` and :func:`outline_points`:
-they run inside the solver's step on the few rows that moved (the contour's), over each vertex's
-nonzero basis columns, fused with the step in one compiled call; a call back into NumPy per step
-would cost more than the product itself.
-
-The prior residuals of every :class:`~candidefit.fit.prior.PriorTerm` are one family, per
-triangle ``k`` with unit normal ``n̂_k``: ``w_k·(n̂_k − n̄_k)`` (3 values) and
-``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (1 value); a term gives its ``(w, w_h, cos θ₀)``
-(:attr:`PriorTerm.weights <candidefit.fit.prior.PriorTerm.weights>`).
+The prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`: a
+triangle's edges depend on ~7 of the 65 free parameters). Eq. 1 is written here a second time,
+compiled (:func:`interpolate_rows`, :func:`outline_points`), for the few rows the contour moves
+inside a step. Every prior term's residuals are one family per triangle: ``w_k·(n̂_k − n̄_k)``
+and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (:attr:`PriorTerm.weights
+<candidefit.fit.prior.PriorTerm.weights>`). Kernels are cached on disk (``cache=True``;
+``NUMBA_CACHE_DIR``); tests/test_kernels.py checks each against its plain formula.
 """
 
 from __future__ import annotations
@@ -40,6 +27,8 @@ __all__ = [
     "PriorArrays",
     "Points",
     "VertexBasis",
+    "SolverState",
+    "Contour",
     "triangle_columns",
     "normal_equations",
     "block_gauss_seidel",
@@ -62,18 +51,9 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class TriangleColumns:
-    """The per-triangle sparsity of the prior's edge derivatives (made once per setup).
-
-    Attributes
-    ----------
-    tri : ndarray of int (T_f,)
-        The triangles the free parameters move.
-    ptr : ndarray of int (T_f + 1,)
-        Triangle ``q``'s entries are ``ptr[q]:ptr[q + 1]`` of ``cols`` and ``de``.
-    cols : ndarray of int (nnz,)
-        The free parameters (positions in ``free``) that move the triangle, increasing.
-    de : ndarray (nnz, 6)
-        ``[∂e1/∂p_j, ∂e2/∂p_j]`` of the triangle per such parameter.
+    """The per-triangle sparsity of the prior's edge derivatives: triangle ``q`` (``tri[q]``)
+    is moved by the free parameters ``cols[ptr[q]:ptr[q + 1]]`` (positions in ``free``, increasing)
+    with the edge changes ``de`` (nnz, 6) ``[∂e1/∂p_j, ∂e2/∂p_j]``.
     """
 
     tri: np.ndarray
@@ -109,6 +89,28 @@ class Points(NamedTuple):
     rn: np.ndarray  # of int (n,)
 
 
+class SolverState(NamedTuple):
+    """The state a step starts from (:func:`trial_step`, :func:`linearized_step`)."""
+
+    pts: tuple  # Points
+    e1: np.ndarray  # (T, 3): the deformed triangles' edges
+    e2: np.ndarray
+    prior: tuple  # PriorArrays
+    p: np.ndarray  # (K,): the parameters
+    free: np.ndarray  # of int (F,): the estimated ones (the columns of B)
+    outline: tuple  # VertexBasis of the outline vertices (O = 0: none)
+
+
+class Contour(NamedTuple):
+    """The dynamic contour as :func:`match_contour` takes it."""
+
+    q: np.ndarray  # (L, 2): the contour feature points
+    E: np.ndarray  # of int (E, 2): outline edges (indices into the projected outline and ov)
+    allowed: np.ndarray  # of bool (L, E): the edges each point may lie on
+    ov: np.ndarray  # of int (O,): the outline vertices' model indices
+    idx: np.ndarray  # of int (L,): the contour points' positions among the correspondences
+
+
 class VertexBasis(NamedTuple):
     """Vertices and their basis as the kernels take them."""
 
@@ -119,19 +121,8 @@ class VertexBasis(NamedTuple):
 
 
 def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np.ndarray) -> TriangleColumns:
-    """The :class:`TriangleColumns` of the triangles ``tri`` for the free parameters ``free``.
-
-    Parameters
-    ----------
-    de1, de2 : ndarray (K, T, 3)
-        Change of the triangle edges per unit of each parameter
-        (:attr:`candidefit.fit.prior.TopologyPrior.de1`).
-    free : ndarray of int (F,)
-    tri : ndarray of int (T_f,)
-
-    Returns
-    -------
-    TriangleColumns
+    """The :class:`TriangleColumns` of the triangles ``tri`` for the parameters ``free``, from the
+    edge changes ``de1, de2`` (K, T, 3) per unit of each parameter.
     """
     d = np.concatenate([de1[free][:, tri], de2[free][:, tri]], axis=2)  # (F, T_f, 6)
     nz = np.any(d != 0.0, axis=2).T  # (T_f, F)
@@ -160,20 +151,8 @@ def _unit_normal(e1, e2, k, n):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` over all
-    triangles (Eq. 9 with ``w = 1, w_h = 0``).
-
-    Parameters
-    ----------
-    e1, e2 : ndarray (T, 3)
-        Edges of the deformed triangles.
-    n_bar : ndarray (T, 3)
-    w : ndarray (T,)
-    w_h, cos0 : float
-
-    Returns
-    -------
-    float
+    """The prior ``g = Σ_k ‖w_k (n̂_k − n̄_k)‖² + (w_h max(0, cos θ₀ − n̂_k·n̄_k))²`` of the edges
+    ``e1, e2`` (T, 3) (Eq. 9: ``w = 1, w_h = 0``).
     """
     n = np.empty(3)
     total = 0.0
@@ -191,23 +170,9 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Eq. 9 and the fold counts in one pass over the triangles: ``g = Σ_k ‖n̂_k − n̄_k‖²``,
-    ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw`` (``Σ ‖c_k‖/2`` over those, the deformed areas) and
-    the count of ``c_k·n̄_k < 0`` (``c = e1 × e2`` unnormalised, :meth:`PriorTerm.n_flipped
-    <candidefit.fit.prior.PriorTerm.n_flipped>`).
-
-    Parameters
-    ----------
-    e1, e2 : ndarray (T, 3)
-        Edges of the deformed triangles.
-    n_bar : ndarray (T, 3)
-
-    Returns
-    -------
-    g : float
-    e_flip : int
-    e_flipw : float
-    n_folded : int
+    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw``
+    (their deformed areas) and the count of ``c_k·n̄_k < 0`` (``c = e1 × e2``,
+    :meth:`PriorTerm.n_flipped <candidefit.fit.prior.PriorTerm.n_flipped>`).
     """
     g = 0.0
     flips = 0
@@ -295,35 +260,14 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _normal_equations(lin, pts, f, nc, lam, e1, e2, prior):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The Gauss–Newton normal equations of Eq. 10 linearised at the current state:
-    ``H = JᵀJ``, ``g = Jᵀr`` over the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``)
-    plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals in the parameter columns (its per-triangle
-    sparsity :class:`TriangleColumns`; skipped when ``λ = 0``).
+    """The Gauss–Newton normal equations of Eq. 10 at the current state: ``H = JᵀJ``, ``g = Jᵀr``
+    of the landmark residuals ``r = x − f`` (``J = [∂x/∂c, ∂x/∂X·B]``, the first ``nc`` camera
+    columns; 0: the camera is held) plus ``λ·JᵀJ``, ``λ·Jᵀr`` of the prior residuals
+    (:class:`PriorArrays` ``prior`` at the edges ``e1, e2``; skipped when ``λ = 0``).
 
-    Parameters
-    ----------
-    lin : (x, Jx, Jc)
-        The camera's linearisation at the model points (``Camera.linearize``): projections
-        (n, 2), ``∂x/∂X`` (n, 2, 3) and ``∂x/∂(camera parameters)`` (n, 2, C); the first ``nc``
-        columns of Jc are used.
-    pts : Points
-        The model points' basis ``B`` in the free parameters and its nonzero columns (X unused).
-    f : ndarray (n, 2)
-        The feature points.
-    nc : int
-        Camera columns first (0: the camera is held).
-    lam : float
-        The prior weight ``λ``.
-    e1, e2 : ndarray (T, 3)
-        The deformed triangles' edges.
-    prior : PriorArrays
-
-    Returns
-    -------
-    H : ndarray (nc + F, nc + F)
-    g : ndarray (nc + F,)
-    cost : float
-        ``‖r‖²`` of the landmarks.
+    ``lin`` is the camera's ``linearize`` at the model points ``(x (n, 2), ∂x/∂X (n, 2, 3),
+    ∂x/∂c (n, 2, C))``, ``pts`` the :class:`Points` (X unused). Returns ``H (N, N), g (N,)`` and
+    the landmarks' ``‖r‖²``.
     """
     x, Jx, Jc = lin
     _, B, rcols, rn = pts
@@ -384,37 +328,28 @@ def _normal_equations(lin, pts, f, nc, lam, e1, e2, prior):  # pragma: no cover 
 # One damped, block Gauss–Seidel step
 # ------------------------------------------------------------------------------------------
 
-@njit(cache=True, error_model="numpy")
-def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block: each block
-    ``b`` of columns solves ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
-    when not positive definite), then ``g ← g + H[:, b] δ_b`` (block Gauss–Seidel), ``sweeps``
-    passes; ``ε = 1e-10·max(max diag H, 1e-12)``. In the last pass ``g`` is updated only in the
-    columns a later block reads.
-
-    Parameters
-    ----------
-    H : ndarray (N, N)
-    g : ndarray (N,)
-    cols, ptr : ndarray of int
-        Block ``b`` is ``cols[ptr[b]:ptr[b + 1]]``.
-    mu : float
-    sweeps : int
-
-    Returns
-    -------
-    ndarray (N,)
-        ``δ``.
-    """
-    N = H.shape[0]
-    nb = ptr.size - 1
+@njit(cache=True, nogil=True, error_model="numpy")
+def _damping_floor(H):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``ε = 1e-10·max(max diag H, 1e-12)`` (NaN if the diagonal has a NaN before a larger value)."""
     dmax = 0.0
-    for i in range(N):
+    for i in range(H.shape[0]):
         if H[i, i] > dmax or H[i, i] != H[i, i]:
             dmax = H[i, i]
             if dmax != dmax:
                 break
-    floor = 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
+    return 1e-10 * (dmax if (dmax > 1e-12 or dmax != dmax) else 1e-12)
+
+
+@njit(cache=True, error_model="numpy")
+def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The damped step ``δ`` of one Levenberg–Marquardt iteration, block by block (block ``b`` is
+    ``cols[ptr[b]:ptr[b + 1]]``): ``(H_bb + μ·diag H_bb + ε) δ_b = −g_b`` (Cholesky; least squares
+    when not positive definite), then ``g ← g + H[:, b] δ_b`` in the columns later blocks read;
+    ``ε`` = :func:`_damping_floor`.
+    """
+    N = H.shape[0]
+    nb = ptr.size - 1
+    floor = _damping_floor(H)
     delta = np.zeros(N)
     gc = g.copy()
     m_max = 0
@@ -428,52 +363,41 @@ def _block_gauss_seidel(H, g, cols, ptr, mu, sweeps):  # pragma: no cover - comp
     rhs = np.empty(m_max)
     db = np.empty(m_max)
     upd = np.empty(N, dtype=np.int64)
-    for sweep in range(sweeps):
-        final = sweep == sweeps - 1
-        for b in range(nb):
-            c = cols[ptr[b]:ptr[b + 1]]
-            m = c.size
+    for b in range(nb):
+        c = cols[ptr[b]:ptr[b + 1]]
+        m = c.size
+        for i in range(m):
+            rhs[i] = gc[c[i]]
+        if cholesky_factor(H, c, mu, floor, Lt):
+            cholesky_solve(Lt, m, rhs, db)
+        else:
+            A = Hb[:m, :m]  # not positive definite (rare): NumPy's least squares
             for i in range(m):
-                rhs[i] = gc[c[i]]
-            if cholesky_factor(H, c, mu, floor, Lt):
-                cholesky_solve(Lt, m, rhs, db)
-            else:
-                A = Hb[:m, :m]  # not positive definite (rare): NumPy's least squares
-                for i in range(m):
-                    for j in range(m):
-                        A[i, j] = H[c[i], c[j]]
-                    A[i, i] += mu * H[c[i], c[i]] + floor
-                with objmode(sol="float64[:]"):
-                    sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
-                db[:m] = sol
-            n_upd = 0
-            for i in range(N):  # the columns of g read after this block
-                if not final or last[i] > b:
-                    upd[n_upd] = i
-                    n_upd += 1
-            for j in range(m):
-                d = -db[j]
-                delta[c[j]] += d
-                Hj = H[c[j]]  # (H is symmetric: its row, contiguous, is the column)
-                for t in range(n_upd):
-                    i = upd[t]
-                    gc[i] += Hj[i] * d
+                for j in range(m):
+                    A[i, j] = H[c[i], c[j]]
+                A[i, i] += mu * H[c[i], c[i]] + floor
+            with objmode(sol="float64[:]"):
+                sol = np.linalg.lstsq(A, rhs[:m], rcond=None)[0]
+            db[:m] = sol
+        n_upd = 0
+        for i in range(N):  # the columns of g read after this block
+            if last[i] > b:
+                upd[n_upd] = i
+                n_upd += 1
+        for j in range(m):
+            d = -db[j]
+            delta[c[j]] += d
+            Hj = H[c[j]]  # (H is symmetric: its row, contiguous, is the column)
+            for t in range(n_upd):
+                i = upd[t]
+                gc[i] += Hj[i] * d
     return delta
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` (``FitOptions.lambda_s``; ``ρ_j = λ_s·d_j²``, zero
-    for the action parameters).
-
-    Parameters
-    ----------
-    p, ridge, target : ndarray (F,)
-        The free parameters, their ridge weights ``ρ`` and the values ``t`` they are pulled to.
-
-    Returns
-    -------
-    float
+    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` of the free parameters ``p`` (``ρ = ridge``,
+    ``t = target``; ``ρ_j = λ_s·d_j²``, zero for the action parameters).
     """
     v = 0.0
     for j in range(p.shape[0]):
@@ -485,22 +409,8 @@ def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
-    """Add the shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` to the normal equations, in place: its
-    residuals ``√ρ_j·(p_j − t_j)`` give ``H_jj += ρ_j`` and ``g_j += ρ_j·(p_j − t_j)`` in the
-    parameter columns (after the ``nc`` camera columns).
-
-    Parameters
-    ----------
-    H : ndarray (nc + F, nc + F)
-    g : ndarray (nc + F,)
-    nc : int
-    p, ridge, target : ndarray (F,)
-        As :func:`shape_ridge_value`.
-
-    Returns
-    -------
-    float
-        The ridge's value at ``p``.
+    """Add the shape ridge (:func:`shape_ridge_value`) to the normal equations in place
+    (``H_jj += ρ_j``, ``g_j += ρ_j·(p_j − t_j)`` after the ``nc`` camera columns); returns its value.
     """
     v = 0.0
     for j in range(p.shape[0]):
@@ -515,19 +425,8 @@ def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cov
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The deformed triangles' edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` (``v̂`` is linear in p), over
-    each triangle's parameters (:class:`TriangleColumns` of all triangles and parameters).
-
-    Parameters
-    ----------
-    e1_bar, e2_bar : ndarray (T, 3)
-    tri, ptr, cols, de
-        :class:`TriangleColumns` (``cols`` index ``p``).
-    p : ndarray (K,)
-
-    Returns
-    -------
-    e1, e2 : ndarray (T, 3)
+    """The deformed edges ``e = ē + Σ_j ∂e/∂p_j · p_j`` of the triangles ``tri`` (the
+    :class:`TriangleColumns` fields; ``cols`` index ``p``), the others as given.
     """
     e1 = e1_bar.copy()
     e2 = e2_bar.copy()
@@ -552,26 +451,9 @@ def _edges_at(e1_bar, e2_bar, tri, ptr, cols, de, p):  # pragma: no cover - comp
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The model points and triangle edges after the parameter step ``dp`` (both linear in the
-    parameters: ``X + B·dp`` over each point's nonzero columns, ``e + ∂e/∂p·dp`` over the moved
-    triangles) and the prior there. A non-finite step gives non-finite points (as the dense
-    product would).
-
-    Parameters
-    ----------
-    pts : Points
-    dp : ndarray (F,)
-    e1, e2 : ndarray (T, 3)
-    prior : PriorArrays
-    with_prior : bool
-        Whether to evaluate the prior (else 0 is returned for it).
-
-    Returns
-    -------
-    X_new : ndarray (n, 3)
-    e1_new, e2_new : ndarray (T, 3)
-    g : float
-        :func:`prior_value` at the new edges.
+    """``(X_new, e1_new, e2_new, g)`` after the parameter step ``dp``: ``X + B·dp`` over each
+    point's nonzero columns, the edges (:func:`edges_at`) and the prior there (0 unless
+    ``with_prior``); a non-finite step gives non-finite points.
     """
     X, B, rcols, rn = pts
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
@@ -588,19 +470,7 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
                 j = rcols[i, k]
                 s += B[i, a, j] * dp[j]
             X_new[i, a] = X[i, a] + s if finite else math.nan
-    e1n = e1.copy()
-    e2n = e2.copy()
-    s6 = np.empty(6)
-    for q in range(tri.size):
-        k = tri[q]
-        s6[:] = 0.0
-        for a in range(ptr[q], ptr[q + 1]):
-            d = dp[cols[a]]
-            for b in range(6):
-                s6[b] += de[a, b] * d
-        for b in range(3):
-            e1n[k, b] += s6[b]
-            e2n[k, b] += s6[3 + b]
+    e1n, e2n = _edges_at(e1, e2, tri, ptr, cols, de, dp)
     value = _prior_value(e1n, e2n, n_bar, w, w_h, cos0) if with_prior else 0.0
     return X_new, e1n, e2n, value
 
@@ -612,14 +482,6 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
 def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each vertex's nonzero basis columns, ``(ptr, cols)``: vertex ``i``'s are
     ``cols[ptr[i]:ptr[i + 1]]`` (increasing), the columns ``j`` with ``basis[i, :, j] ≠ 0``.
-
-    Parameters
-    ----------
-    basis : ndarray (N, 3, K)
-
-    Returns
-    -------
-    ptr, cols : ndarray of int
     """
     nz = np.any(basis != 0.0, axis=1)  # (N, K)
     ptr = np.zeros(nz.shape[0] + 1, dtype=np.int64)
@@ -629,22 +491,9 @@ def vertex_columns(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compiled (tests)
-    """Model points and their basis of the correspondences ``rows`` (written into ``pts``):
-    ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]``, ``v̂ = v̄ + basis·p``, and
-    ``Bf_k = (1 − t_k)·basis[i0_k] + t_k·basis[i1_k]``, over each vertex's nonzero columns
-    (:func:`vertex_columns`; the others are exactly zero); and each row's nonzero columns of
-    Bf, increasing (``rcols[k, :rn[k]]``).
-
-    Parameters
-    ----------
-    rows : ndarray of int
-    i0, i1 : ndarray of int (n,)
-    t : ndarray (n,)
-    vb : VertexBasis
-        The vertices and the basis columns of ``p``.
-    p : ndarray (F,)
-    pts : Points
-        Written: ``X, Bf = pts.X, pts.B`` and the columns ``rcols, rn`` at ``rows``.
+    """Write the model points ``X_k = (1 − t_k)·v̂[i0_k] + t_k·v̂[i1_k]`` (``v̂ = v̄ + basis·p``, the
+    :class:`VertexBasis` ``vb``) of the correspondences ``rows``, their basis rows and nonzero
+    columns (``rcols[k, :rn[k]]``, increasing) into the :class:`Points` ``pts``.
     """
     V, basis, vptr, vcols = vb
     X, Bf, rcols, rn = pts
@@ -706,33 +555,13 @@ def _outline_points(vb, p):  # pragma: no cover - compiled (tests/test_kernels.p
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The dynamic contour's match: each jaw-line point ``q_l`` to the nearest point of the
-    projected outline edges it may lie on (point-to-segment: ``t = clip(((q − a)·(b − a)) /
-    ‖b − a‖², 0, 1)``, distance ``‖q − a − t(b − a)‖``; the first edge of least distance).
-    The correspondences ``i0, i1, t`` at positions ``idx`` are updated in place.
-
-    Parameters
-    ----------
-    q : ndarray (L, 2)
-        The contour feature points.
-    x2 : ndarray (O, 2)
-        The projected outline vertices.
-    E : ndarray of int (E, 2)
-        Outline edges (indices into x2 and ov).
-    allowed : ndarray of bool (L, E)
-    ov : ndarray of int (O,)
-        The outline vertices' model indices.
-    idx : ndarray of int (L,)
-        The contour points' positions among the correspondences.
-    i0, i1, t : ndarray
-        The correspondences (updated).
-
-    Returns
-    -------
-    ndarray of int
-        The positions (from ``idx``) whose correspondence moved.
+def _match_contour(contour, x2, corr):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """Match each contour point to the nearest point of the projected outline edges it may lie
+    on (point-to-segment, the first edge of least distance), updating the correspondences ``corr``
+    ``(i0, i1, t)`` at the :class:`Contour`'s positions; returns the positions that moved.
     """
+    q, E, allowed, ov, idx = contour
+    i0, i1, t = corr
     L = q.shape[0]
     moved = np.empty(L, dtype=np.int64)
     n_moved = 0
@@ -769,13 +598,13 @@ def _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t):  # pragma: no cover -
 # ------------------------------------------------------------------------------------------
 
 @njit(cache=True, error_model="numpy")
-def _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior, with_prior, p, free,
-                outline):  # pragma: no cover - compiled (tests)
-    """The damped step at ``μ`` (:func:`block_gauss_seidel` of the ``blocks`` ``(cols, ptr)``)
-    and the trial state there (:func:`stepped_state`): model points, edges, the prior and the
-    outline vertices at ``p + δ`` (:func:`outline_points` of the :class:`VertexBasis`
-    ``outline``; none when it has no vertex)."""
-    delta = _block_gauss_seidel(H, g, blocks[0], blocks[1], mu, sweeps)
+def _trial_step(H, g, mu, blocks, nc, state, with_prior):  # pragma: no cover - compiled (tests)
+    """The damped step at ``μ`` (:func:`block_gauss_seidel` of the ``blocks`` ``(cols, ptr)``,
+    ``nc`` camera columns first) and the trial state there (:class:`SolverState` ``state``;
+    :func:`stepped_state`): model points, edges, the prior (if ``with_prior``) and the outline
+    vertices at ``p + δ`` (:func:`outline_points`; none when the outline has no vertex)."""
+    pts, e1, e2, prior, p, free, outline = state
+    delta = _block_gauss_seidel(H, g, blocks[0], blocks[1], mu)
     dp = delta[nc:]
     X_new, e1n, e2n, value = _stepped_state(pts, dp, e1, e2, prior, with_prior)
     if outline[0].shape[0] > 0:
@@ -789,60 +618,34 @@ def _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior, with_prior, p,
 
 
 @njit(cache=True, error_model="numpy")
-def _linearized_step(lin, pts, f, nc, lam, e1, e2, prior, ridge, blocks, mu, sweeps, p, free,
-                     outline):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """One outer iteration's compiled part (Eq. 10): the normal equations at the current state
-    (:func:`normal_equations`, and the shape ridge's) and the first damped step with its trial state
-    (:func:`trial_step`).
+def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no cover - compiled (tests)
+    """One outer iteration's compiled part (Eq. 10): the normal equations at ``state``
+    (:func:`normal_equations`, plus the shape ridge ``ridge = (weights, target)``, empty arrays:
+    none) and the first damped step with its trial state (:func:`trial_step`).
 
-    Parameters
-    ----------
-    lin, pts, f, nc, lam, e1, e2, prior
-        As :func:`normal_equations` (``pts.X``: the model points).
-    ridge : (ndarray (F,), ndarray (F,))
-        The shape ridge's weights and target (:func:`shape_ridge_normal_equations`, added
-        before the step; empty arrays: none).
-    blocks : (ndarray of int, ndarray of int)
-        The blocks ``(cols, ptr)`` (:func:`candidefit.fit.setup.block_columns`).
-    mu : float
-        The damping ``μ``.
-    sweeps : int
-    p : ndarray (K,)
-        The parameters; ``free`` (F,) the estimated ones (the columns of B).
-    outline : VertexBasis
-        The outline vertices and their basis (O, 3, K); O = 0: no outline.
-
-    Returns
-    -------
-    H, g, cost
-        :func:`normal_equations` (with the ridge: its value in ``cost``).
-    delta, X_new, e1_new, e2_new, g_new, outline
-        :func:`trial_step`.
+    ``lin``, ``f``, ``nc``, ``lam`` as :func:`normal_equations`; ``mu``, ``blocks``, ``state``
+    as :func:`trial_step`. Returns ``H, g, cost`` (the ridge's value in ``cost``), then
+    :func:`trial_step`'s ``delta, X_new, e1_new, e2_new, g_new, outline``.
     """
+    pts, e1, e2, prior, p, free, _ = state
     H, g, cost = _normal_equations(lin, pts, f, nc, lam, e1, e2, prior)
     if ridge[0].size:
         pf = np.empty(free.size)
         for j in range(free.size):
             pf[j] = p[free[j]]
         cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge[0], ridge[1])
-    delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, blocks, mu, sweeps, nc, pts, e1, e2, prior,
-                                                              lam != 0.0, p, free, outline)
+    delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, mu, blocks, nc, state, lam != 0.0)
     return H, g, cost, delta, X_new, e1n, e2n, value, outline_new
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _rematch_contour(q, x2, E, allowed, ov, idx, i0, i1, t, vb, p, pts):  # pragma: no cover - compiled (tests)
+def _rematch_contour(contour, x2, corr, vb, p, pts):  # pragma: no cover - compiled (tests)
     """The dynamic contour's re-match (:func:`match_contour`) and the model points and basis of
-    the correspondences that moved (:func:`interpolate_rows`, written into ``pts``).
-
-    Returns
-    -------
-    ndarray of int
-        The positions whose correspondence moved.
-    """
-    moved = _match_contour(q, x2, E, allowed, ov, idx, i0, i1, t)
+    the correspondences that moved (:func:`interpolate_rows` of ``vb`` and ``p``, written into
+    ``pts``). Returns the positions whose correspondence moved."""
+    moved = _match_contour(contour, x2, corr)
     if moved.size:
-        _interpolate_rows(moved, i0, i1, t, vb, p, pts)
+        _interpolate_rows(moved, corr[0], corr[1], corr[2], vb, p, pts)
     return moved
 
 
@@ -864,16 +667,8 @@ rematch_contour = interruptible(_rematch_contour)
 
 
 def cache_is_cold() -> bool:
-    """Whether numba's on-disk cache lacks most of these kernels (a first run, or a new numba or
-    kernel source: compiling them takes 11-16 s of CPU time before the first fit), read from the
-    cache's index files beside the compiled code (no compilation; an index of another source is
-    not counted).
-
-    Returns
-    -------
-    bool
-        True when this process has none of the kernels yet and at most half of them have a
-        usable cache index.
+    """Whether numba's on-disk cache lacks most of these kernels (compiling them takes 11-16 s of
+    CPU before the first fit), from the cache's index files (no compilation).
     """
     kernels = [f for f in globals().values() if hasattr(f, "_cache") and hasattr(f, "py_func")]
     if any(f.overloads for f in kernels):  # this process compiled or loaded them already

@@ -12,7 +12,6 @@ from candidefit.fit.contour import ContourCandidates, _contour_candidates
 from candidefit.fit.kernels import TriangleColumns, triangle_columns, vertex_columns
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
-from candidefit.fit.ridge import unit_multipliers
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.fit.subsets import SubsetSplit, split_parameters
 from candidefit.model.candide import CandideModel
@@ -30,49 +29,14 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class FitSetup:
-    """What a fit needs that depends only on the model, the scheme and the method.
-
-    Attributes
-    ----------
-    model, scheme, method
-    basis : ndarray (N, 3, K)
-        ``[S | A]`` reshaped per vertex; parameter vector ``p = [s; a]`` (K = 14 + 65).
-    prior : TopologyPrior
-    shape_split, animation_split : SubsetSplit
-    blocks : tuple of ndarray
-        Parameter indices (into ``p``) estimated together, in order.
-    free : ndarray
-        All estimated parameter indices.
-    point_indices, vertex_indices, contour : ndarray
-        The scheme's pairs after the contour treatment.
-    edge_vertices, edge_t : ndarray
-        Keyword-only: the second vertex and weight of each of those pairs (a point between two
-        vertices, :attr:`candidefit.fit.schemes.LandmarkScheme.edge_t`; 0 at its vertex).
-    contour_mode : str
-        The options' contour treatment.
-    outline_edges : ndarray (E, 2)
-        The model's jaw-line outline edges.
-    block_local : tuple of ndarray
-        :attr:`blocks` as positions in :attr:`free`.
-    spans_3d : bool
-        Whether the paired vertices span 3D.
-    free_triangles, contour_candidates, free_basis, prior_columns
-        Keyword-only: the triangles the free parameters move, the dynamic contour's
-        precomputation (:data:`~candidefit.fit.contour.ContourCandidates`), ``basis[:, :, free]``
-        and the edge changes per free parameter of the moved triangles, in their per-triangle
-        sparsity (:class:`~candidefit.fit.kernels.TriangleColumns`).
-    basis_columns, free_basis_columns, outline_columns : (ndarray, ndarray)
-        Keyword-only: each vertex's nonzero columns (:func:`~candidefit.fit.kernels.vertex_columns`)
-        of :attr:`basis`, :attr:`free_basis` and the outline vertices' basis.
-    shape_ridge_weights : ndarray (F,)
-        Keyword-only: ``m_j·d_j²`` of each free shape parameter (``d_j`` its unit's largest
-        vertex displacement, ``m_j`` the multiplier of ``FitOptions.shape_ridge``,
-        :func:`candidefit.fit.ridge.unit_multipliers`), 0 for the action parameters: the shape
-        ridge's weights per unit of ``λ_s`` (``FitOptions.lambda_s``).
-    block_columns : dict
-        Keyword-only: the blocks as the compiled Gauss–Seidel step takes them, ``(cols, ptr)``
-        (:func:`block_columns`) with the first ``nc`` camera columns, by ``(nc, block)`` (made on
-        first use; block None: all of them).
+    """What a fit needs that depends only on the model, the scheme and the method (made once per
+    Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
+    parameters estimated together (``block_local``: as positions in ``free``, all estimated ones),
+    the scheme's pairs after the contour treatment (``contour_mode``), the jaw ``outline_edges``,
+    whether the pairs span 3D, and the precomputation of the kernels (keyword-only: the moved
+    triangles and their :class:`~candidefit.fit.kernels.TriangleColumns`, the contour candidates,
+    ``basis[:, :, free]``, each basis's nonzero columns, the shape ridge's ``d_j²`` and the
+    ``(cols, ptr)`` of the blocks by ``(nc, block)``, made on first use).
     """
 
     model: CandideModel
@@ -135,17 +99,9 @@ class FitSetup:
 
 def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
             fix_shape: bool = False) -> FitSetup:
-    """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subset and
-    contour choices (a :class:`candidefit.fit.fitter.Fitter` does it once for all its fits).
-
-    With ``fix_shape`` the shape parameters are not estimated (held at given values). A scheme
-    pairing a feature point with a vertex the model lacks (or no triangle uses) is refused here,
-    where scheme and model meet (:func:`candidefit.fit.schemes.check_scheme_vertices`).
-
-    Raises
-    ------
-    InputError
-        Naming the model file (the scheme needs a vertex the model does not have).
+    """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subsets and
+    contour (``fix_shape``: the shape held); InputError naming the model file when the scheme
+    needs a vertex it lacks.
     """
     method = get_method(options.method)
     check_scheme_vertices(scheme, model)
@@ -155,14 +111,13 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     if options.contour == "exclude":
         scheme = scheme.without_contour()
         pi, vi, contour = pi[~contour], vi[~contour], contour[~contour]
-    restricted = options.correlation == "restricted"
     allowed_a = None
     if method.action_units == "a6":
         allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
     # subsets from the fixed correspondence (contour points included at their nominal vertices)
-    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c, restricted,
+    sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c,
                           M_I=scheme.pair_rows(model.S))
-    an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c, restricted,
+    an = split_parameters(model.A, vi, model.animation_unit_names, options.lambda_c,
                           allowed=allowed_a, M_I=scheme.pair_rows(model.A))
     ks = model.n_shape_units
     est_s = np.array(sh.estimable, dtype=np.int64)
@@ -191,8 +146,6 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     outline = jaw_outline_edges(model)
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
-    multipliers = unit_multipliers(options.shape_ridge, scheme.pair_rows(model.S),
-                                   scheme.pair_rows(model.A)[:, est_a - ks])
     setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                      contour, options.contour, outline,
                      block_local=tuple(np.searchsorted(free, U) for U in blocks),
@@ -203,33 +156,22 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                      prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                      basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                      outline_columns=vertex_columns(on_outline[5]),
-                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks, multipliers),
+                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
                      edge_vertices=np.asarray(scheme.edge_vertices), edge_t=np.asarray(scheme.edge_t))
     return setup
 
 
-def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int,
-                         multipliers: np.ndarray) -> np.ndarray:
-    """``m_j·d_j²`` (``d_j² = max_i ‖basis_{i,:,j}‖²``) of the free shape parameters, 0 for the
-    others: the weights of the shape ridge ``λ_s·Σ_j m_j·(d_j·s_j)²``."""
+def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int) -> np.ndarray:
+    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free shape parameters, 0 for the others: the
+    weights of the shape ridge ``λ_s·Σ_j (d_j·s_j)²``."""
     d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
-    m = np.asarray(multipliers, dtype=float)[np.minimum(free, n_shape - 1)]
-    return np.ascontiguousarray(np.where(free < n_shape, m * d2, 0.0))
+    return np.ascontiguousarray(np.where(free < n_shape, d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
     """Blocks of columns as :func:`candidefit.fit.kernels.block_gauss_seidel` takes them: the
     ``nc`` camera columns and then ``nc + b`` for each block ``b``, concatenated (``cols``), block
     ``k`` being ``cols[ptr[k]:ptr[k + 1]]``.
-
-    Parameters
-    ----------
-    blocks : sequence of ndarray of int
-    nc : int
-
-    Returns
-    -------
-    cols, ptr : ndarray of int
     """
     parts = [np.concatenate([np.arange(nc), nc + np.asarray(b, dtype=np.int64)]) for b in blocks]
     ptr = np.zeros(len(parts) + 1, dtype=np.int64)
