@@ -89,8 +89,8 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
     from candidefit.fit.schemes import muct68
 
     warned: list[str] = []
-    s = batch.run([muct_slice], tmp_path / "out", scheduler=scheduler, chunk_size=25, model=model,
-                  warn=warned.append)
+    s = batch.run([muct_slice], tmp_path / "out", BatchConfig(chunk_size=25), scheduler=scheduler, model=model,
+                  hooks=batch.BatchHooks(warn=warned.append))
     assert (s.faces, s.failures, s.units, s.units_run, s.workers) == (90, 2, 5, 5, 2)
     assert warned == []  # the 2 bad rows are reported once, by their error rows (s.failed), not also warned
     assert len(s.failed) == 2 and all(line.startswith(f"{muct_slice}:") for line in s.failed)
@@ -124,15 +124,16 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
     assert faces.converged.all() and (faces.e_flip == 0).all()
 
     # the same command again: nothing to do, the same dataset
-    again = batch.run([muct_slice], tmp_path / "out", scheduler=scheduler, chunk_size=25, model=model,
-                      warn=lambda _m: None)
+    again = batch.run([muct_slice], tmp_path / "out", BatchConfig(chunk_size=25), scheduler=scheduler, model=model,
+                      hooks=batch.BatchHooks(warn=lambda _m: None))
     assert (again.units_run, again.faces, again.faces_run) == (0, 90, 0)
     _same(batch.read(tmp_path / "out"), df)
 
     # other settings: refused with one line naming what differs; nothing touched
     with pytest.raises(InputError, match=r"other settings \(options.method 'DLT-S-lambda' there, 'A6-WP' now\)") \
             as exc:
-        batch.run([muct_slice], tmp_path / "out", scheduler=scheduler, chunk_size=25, model=model, method="A6-WP")
+        batch.run([muct_slice], tmp_path / "out", BatchConfig(chunk_size=25), scheduler=scheduler, model=model,
+                  method="A6-WP")
     assert exc.value.param == "out" and "\n" not in str(exc.value)
     _same(batch.read(tmp_path / "out"), df)
 
@@ -147,7 +148,8 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slic
     """SIGKILL of the whole run (client and its local cluster) after some partitions; the same
     command finishes the rest; the dataset equals the uninterrupted run's row by row."""
     ref = tmp_path / "ref"
-    batch.run([muct_slice], ref, scheduler=scheduler, chunk_size=10, model=model, warn=lambda _m: None)
+    batch.run([muct_slice], ref, BatchConfig(chunk_size=10), scheduler=scheduler, model=model,
+              hooks=batch.BatchHooks(warn=lambda _m: None))
     expected = batch.read(ref)
     out = tmp_path / "out"
     args = (str(muct_slice), "-o", str(out), "--workers", "2", "--chunk-size", "10", "--no-progress")
@@ -193,8 +195,8 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
     interrupted (KeyboardInterrupt from the progress callback); the interrupted run resumes."""
     before = _children()
     lines: list[str] = []
-    s = batch.run([muct_slice], tmp_path / "a", workers=2, chunk_size=45, model=model, warn=lambda _m: None,
-                  report=lines.append)
+    s = batch.run([muct_slice], tmp_path / "a", BatchConfig(chunk_size=45), workers=2, model=model,
+                  hooks=batch.BatchHooks(warn=lambda _m: None, report=lines.append))
     assert s.workers == 2 and s.faces == 90 and len(s.memory_per_worker_mb) == 2
     assert all(30 < mb < 2000 for mb in s.memory_per_worker_mb)
     assert lines[0].startswith("cluster: tcp://127.0.0.1:")
@@ -209,11 +211,12 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        batch.run([muct_slice], tmp_path / "b", workers=1, chunk_size=45, model=model, warn=lambda _m: None,
-                  progress=interrupt)
+        batch.run([muct_slice], tmp_path / "b", BatchConfig(chunk_size=45), workers=1, model=model,
+                  hooks=batch.BatchHooks(warn=lambda _m: None, progress=interrupt))
     assert _wait_no_children(before)
     assert len(list((tmp_path / "b").glob("input=*/part-*.parquet"))) == 1
-    s = batch.run([muct_slice], tmp_path / "b", scheduler=scheduler, chunk_size=45, model=model, warn=lambda _m: None)
+    s = batch.run([muct_slice], tmp_path / "b", BatchConfig(chunk_size=45), scheduler=scheduler, model=model,
+                  hooks=batch.BatchHooks(warn=lambda _m: None))
     assert (s.units_run, s.faces) == (2, 90)
     _same(batch.read(tmp_path / "b"), batch.read(tmp_path / "a"))
 
@@ -233,7 +236,8 @@ def test_unreachable_scheduler_is_one_line(dask_env, muct_slice, model, tmp_path
 
     monkeypatch.setattr(runner, "SCHEDULER_TIMEOUT_S", 1.0)
     with pytest.raises(InputError, match=r"^scheduler tcp://127.0.0.1:9: cannot reach it: ") as exc:
-        batch.run([muct_slice], tmp_path / "o", scheduler="tcp://127.0.0.1:9", model=model, warn=lambda _m: None)
+        batch.run([muct_slice], tmp_path / "o", scheduler="tcp://127.0.0.1:9", model=model,
+                  hooks=batch.BatchHooks(warn=lambda _m: None))
     assert exc.value.param == "scheduler" and "\n" not in str(exc.value)
 
 
@@ -257,7 +261,8 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     broken.write_bytes(b"not a jpeg")
     inputs = [shared_dir / "images", shared_dir / "images" / "einstein.pts", video, broken, tmp_path / "missing.png"]
     out = tmp_path / "out"
-    s = batch.run(inputs, out, scheduler=scheduler, every=2, model=model, warn=lambda _m: None, overlays=True)
+    s = batch.run(inputs, out, BatchConfig(every=2, overlays=True), scheduler=scheduler, model=model,
+                  hooks=batch.BatchHooks(warn=lambda _m: None))
     df = batch.read(out)
     overlays = sorted(p.name for p in (out / "_overlays").rglob("*_overlay.png"))
     assert overlays == ["biden_overlay.png", "einstein_overlay.png", "einstein_overlay.png", "image_0010_overlay.png",
@@ -277,8 +282,8 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     assert any("no such file" in e for e in bad.error)
     assert s.failed and all(line.count(str(tmp_path)) == 1 for line in s.failed)
 
-    again = batch.run(inputs, out, scheduler=scheduler, every=2, model=model, warn=lambda _m: None,
-                      retry_failed=True)
+    again = batch.run(inputs, out, BatchConfig(every=2), scheduler=scheduler, model=model, retry_failed=True,
+                      hooks=batch.BatchHooks(warn=lambda _m: None))
     assert (again.units_run, again.faces, again.failures) == (2, 7, 2)
     _same(batch.read(out), df)
 
@@ -511,13 +516,13 @@ def test_video_ranges_resume_and_an_old_whole_video_partition_is_kept(scheduler,
 
     clip = small_clip[1]
     out = tmp_path / "ranges"
-    kw = dict(scheduler=scheduler, every=2, video_chunk=3, model=model, warn=lambda _m: None)
-    first = batch.run([clip], out, **kw)
+    kw = dict(scheduler=scheduler, model=model, hooks=batch.BatchHooks(warn=lambda _m: None))
+    first = batch.run([clip], out, BatchConfig(every=2, video_chunk=3), **kw)
     assert (first.units, first.units_run, first.faces, first.failures) == (3, 3, 6, 0)
     df = batch.read(out)
     assert df.frame.tolist() == [0, 2, 4, 6, 8, 10] and df.chunk.tolist() == [0, 0, 1, 2, 2, 2]
     (out / f"input={input_slug(str(clip))}" / "part-00001.parquet").unlink()
-    again = batch.run([clip], out, **kw)
+    again = batch.run([clip], out, BatchConfig(every=2, video_chunk=3), **kw)
     assert (again.units_run, again.faces) == (1, 6)
     _same(batch.read(out), df)
 
@@ -527,7 +532,8 @@ def test_video_ranges_resume_and_an_old_whole_video_partition_is_kept(scheduler,
     write_manifest(old, config.fingerprint(), config.fingerprint_fields(), [whole], None)
     (old / whole.key).parent.mkdir(parents=True)
     (old / whole.key).write_bytes(run_unit(whole, config, model))
-    resumed = batch.run([clip], old, scheduler=scheduler, every=2, model=model, warn=lambda _m: None)
+    resumed = batch.run([clip], old, BatchConfig(every=2), scheduler=scheduler, model=model,
+                        hooks=batch.BatchHooks(warn=lambda _m: None))
     assert (resumed.units, resumed.units_run, resumed.faces) == (1, 0, 6)
     assert [e["kind"] for e in load_manifest(old)["units"]] == ["VideoFile"]
     assert batch.read(old).frame.tolist() == [0, 2, 4, 6, 8, 10]

@@ -152,9 +152,9 @@ def in_process(dask_env, monkeypatch):
 
     fitted: list = []
 
-    def run_units(todo, config, model, out, scheduler, workers, summary, report, progress, done, total):
+    def run_units(job, todo, summary, done, total):
         for u in todo:
-            dataset.write_partition(out, u.key, run_unit(u, config, model))
+            dataset.write_partition(job.out, u.key, run_unit(u, job.config, job.model))
             fitted.append(u)
             done += u.n_items
         return done
@@ -666,9 +666,9 @@ def test_workers_above_the_cpus_are_capped_with_one_warning(in_process, pts, tmp
     asked: list = []
     fit = runner._run_units
 
-    def recorded(todo, config, model, out, scheduler, workers, *rest):
-        asked.append(workers)
-        return fit(todo, config, model, out, scheduler, workers, *rest)
+    def recorded(job, *rest):
+        asked.append(job.workers)
+        return fit(job, *rest)
 
     monkeypatch.setattr(runner, "_run_units", recorded)
     n = usable_cpus()

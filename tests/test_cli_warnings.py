@@ -14,6 +14,7 @@ from candidefit.cli.common import FLAG_NAMES, cli_message
 from candidefit.errors import InputError
 from candidefit.fit.result import FitResult
 from candidefit.photo.pipeline import fit_image
+from candidefit.photo.tracking import TrackOptions
 from candidefit.photo.warmstart import ExponentialSmoother
 
 
@@ -117,7 +118,7 @@ def test_library_messages_speak_python(einstein_pts, call, param, message):
 
 def test_settle_frames_message_and_flag(tmp_path):
     with pytest.raises(InputError) as exc:
-        candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path, settle_frames=0)
+        candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path, track=TrackOptions(settle_frames=0))
     assert exc.value.param == "settle_frames" and exc.value.message == "settle_frames must be at least 1, got 0"
     assert cli_message(exc.value) == "--settle-frames must be at least 1, got 0"
 

@@ -73,11 +73,11 @@ def _face_points(shared_dir):
 
 @pytest.mark.parametrize("sized", [True, False], ids=["sized detector", "plain detector"])
 def test_fit_image_passes_the_face_size_to_a_sized_detector(sized):
-    from candidefit.photo.pipeline import fit_image
+    from candidefit.photo.pipeline import FrameStart, fit_image
 
     img = np.zeros((800, 700, 3), np.uint8)
     det = _Recorder(sized)
-    fit_image(img, det, face_size=150.0)
+    fit_image(img, det, start=FrameStart(face_size=150.0))
     fit_image(img, det)
     assert det.calls == ([("sized", 150.0), ("full", None)] if sized else [("full", None), ("full", None)])
 

@@ -19,7 +19,7 @@ from candidefit.photo.detect import (
     largest_detection,
     select_faces,
 )
-from candidefit.photo.pipeline import fit_image
+from candidefit.photo.pipeline import FaceSearch, fit_image
 
 
 def _det(x0: float, size: float, score: float) -> Detection:
@@ -116,10 +116,10 @@ def test_default_pick_is_the_real_face_not_the_larger_decoy(shared_dir, detector
     fit = fit_image(img, detector, model=model)
     assert fit.n_detected == 2 and len(fit.faces) == 1
     assert fit.faces[0].box == face.box and fit.faces[0].confidence == pytest.approx(face.confidence)
-    both = fit_image(img, detector, model=model, all_faces=True)
+    both = fit_image(img, detector, model=model, search=FaceSearch(all_faces=True))
     assert [f.box for f in both.faces] == [face.box, decoy.box]
     # a threshold above the decoy's score drops it from --all-faces too
-    strict = fit_image(img, detector, model=model, all_faces=True, min_score=decoy.confidence + 0.01)
+    strict = fit_image(img, detector, model=model, search=FaceSearch(all_faces=True, min_score=decoy.confidence + 0.01))
     assert [f.box for f in strict.faces] == [face.box]
 
 

@@ -247,15 +247,15 @@ class _MouthDetector:
 @needs_pygltflib
 def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_path):
     pytest.importorskip("cv2")
-    from candidefit.photo.tracking import track_video
+    from candidefit.photo.tracking import TrackOptions, track_video
     from videos import write_video
 
     frames = [np.full((256, 320, 3), 40 * k, np.uint8) for k in range(5)]
     clip = write_video(frames, tmp_path / "clip.avi")
     det = _MouthDetector(read_landmarks(shared_dir / "images" / "image_0010.pts"))
     out = tmp_path / "out"
-    res = track_video(clip, det, out, model=model, write_video=False, settle_frames=1, columns="short",
-                      openface=True, gltf=True)
+    res = track_video(clip, det, out, model=model,
+                      track=TrackOptions(write_video=False, settle_frames=1, columns="short", openface=True, gltf=True))
     assert res.n_frames == 5 and res.n_found == 4
     assert res.files["gltf"] == str(out / "clip_track.glb")
     assert res.files["openface"] == str(out / "clip_track.openface.csv")
@@ -291,18 +291,19 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
                                                                  "clip_track.glb"} | (
         {"clip_track.parquet"} if (out / "clip_track.parquet").exists() else set())
     # the default run writes the long table and neither extra (and removes the earlier extras)
-    res = track_video(clip, det, out, model=model, write_video=False, settle_frames=1)
+    res = track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, settle_frames=1))
     with open(out / "clip_track.csv", newline="") as fh:
         assert next(csv.reader(fh)) == long_columns(model)
     assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
     assert "gltf" not in res.files and "openface" not in res.files
     with pytest.raises(InputError, match="columns must be one of long, short"):
-        track_video(clip, det, out, model=model, write_video=False, columns="tiny")
+        track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, columns="tiny"))
 
 
 def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
     pytest.importorskip("cv2")
     import candidefit.photo.tracking as tracking
+    from candidefit.photo.tracking import TrackOptions
     from videos import write_video
 
     class _NoFace:
@@ -310,7 +311,8 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
             return []
 
     clip = write_video([np.zeros((64, 80, 3), np.uint8)] * 2, tmp_path / "clip.avi")
-    res = tracking.track_video(clip, _NoFace(), tmp_path / "a", model=model, write_video=False, gltf=True)
+    res = tracking.track_video(clip, _NoFace(), tmp_path / "a", model=model,
+                               track=TrackOptions(write_video=False, gltf=True))
     assert res.files["gltf"] is None and "no frame has a face: no glTF written" in res.warnings
     assert not (tmp_path / "a" / "clip_track.glb").exists() and (tmp_path / "a" / "clip_track.csv").exists()
 

@@ -169,10 +169,10 @@ def test_grey_bgra_and_bad_images(shared_dir, mp_detector):
 def test_tracking_run_fits_every_frame(clip, tmp_path, model):
     from candidefit.photo.mediapipe import MediaPipeDetector
     from candidefit.photo.rows import table_columns
-    from candidefit.photo.tracking import track_video
+    from candidefit.photo.tracking import TrackOptions, track_video
 
     with MediaPipeDetector(tracking=True) as det:
-        res = track_video(clip, det, tmp_path, model=model, write_video=False)
+        res = track_video(clip, det, tmp_path, model=model, track=TrackOptions(write_video=False))
     assert res.n_frames == 12 and res.n_found == 12 and res.detect_every == 1
     units = [c for c in table_columns(model) if c.startswith("animation:")]
     assert len(units) == 65 and all(set(units) <= set(r) for r in res.rows)
@@ -260,7 +260,7 @@ def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
     from candidefit.photo.imaging import iter_video_frames
     from candidefit.photo.live import SourceFrames
     from candidefit.photo.mediapipe import MediaPipeDetector
-    from candidefit.photo.tracking import track_video
+    from candidefit.photo.tracking import TrackOptions, track_video
 
     class Camera:  # delivers 4 frames of the clip, then fails like an unplugged device
         def __init__(self):
@@ -277,7 +277,7 @@ def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
     first = cam.read()[1]
     source = SourceFrames(cam, "0", first, 30.0, None)
     with MediaPipeDetector(tracking=True) as det:
-        res = track_video("camera0", det, tmp_path, model=model, write_video=False, frames=source)
+        res = track_video("camera0", det, tmp_path, model=model, frames=source, track=TrackOptions(write_video=False))
     assert res.complete and res.n_frames == 5 and res.n_found == 5 and cam.released
     assert any("stopped delivering frames after 5" in w for w in res.warnings)
     assert (tmp_path / "camera0_track.csv").read_text().count("\n") == 6  # header + 5 rows

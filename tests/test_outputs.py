@@ -381,12 +381,12 @@ def test_an_unexpected_exception_is_reported_against_its_input(small_photo, fast
 def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, model, tmp_path):
     pytest.importorskip("dlib")
     from candidefit.photo.detect import DlibDetector
-    from candidefit.photo.tracking import track_video
+    from candidefit.photo.tracking import TrackOptions, track_video
 
     clip = _clip(tmp_path / "clip.avi", small_photo, 12)
     out = tmp_path / "out"
     det = DlibDetector(upsample=0)
-    full = track_video(clip, det, out, model=model, method="A6-WP", camera="weak", max_frames=6)
+    full = track_video(clip, det, out, model=model, method="A6-WP", camera="weak", track=TrackOptions(max_frames=6))
     assert full.complete and full.n_frames == 6
     before = {n: (out / n).read_bytes() for n in os.listdir(out)}
 
@@ -403,7 +403,7 @@ def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, mo
     assert {n: (out / n).read_bytes() for n in before} == before  # the complete set is untouched
     assert not temp_files(out)
     # a complete run replaces both sets; the partial one is gone
-    again = track_video(clip, det, out, model=model, method="A6-WP", camera="weak", max_frames=5)
+    again = track_video(clip, det, out, model=model, method="A6-WP", camera="weak", track=TrackOptions(max_frames=5))
     assert again.complete and not (out / "clip_track.partial.json").exists()
     assert sorted(os.listdir(out)) == sorted(before) and check_set(out / "clip_track.json")
 

@@ -20,9 +20,9 @@ from candidefit.io.mesh import read_mesh  # noqa: E402
 from candidefit.photo.detect import box_iou, landmarks_box  # noqa: E402
 from candidefit.photo.imaging import VideoOverlayWriter, read_image  # noqa: E402
 from candidefit.photo.outputs import check_output_dir, write_outputs  # noqa: E402
-from candidefit.photo.pipeline import fit_image  # noqa: E402
+from candidefit.photo.pipeline import FaceSearch, fit_image  # noqa: E402
 from candidefit.photo.rows import table_columns  # noqa: E402
-from candidefit.photo.tracking import track_video  # noqa: E402
+from candidefit.photo.tracking import TrackOptions, track_video  # noqa: E402
 from candidefit.photo.warmstart import ExponentialSmoother  # noqa: E402
 
 ANNOTATED = {"einstein": "einstein.jpg", "image_0010": "image_0010.png"}
@@ -49,7 +49,7 @@ def annotated_fits(shared_dir, model):
 @pytest.fixture(scope="module")
 def detected_fits(shared_dir, model, detector):
     """Every detected face of the two annotated photos, fitted (about 1 s per photo)."""
-    return {stem: fit_image(shared_dir / "images" / name, detector, all_faces=True, model=model)
+    return {stem: fit_image(shared_dir / "images" / name, detector, model=model, search=FaceSearch(all_faces=True))
             for stem, name in ANNOTATED.items()}
 
 
@@ -221,7 +221,7 @@ def test_exponential_smoother_rejects_bad_alpha():
 def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector, model):
     clip = make_clip(shared_dir, tmp_path / "clip.avi", n=5, blank=2)
     out = tmp_path / "out"
-    res = track_video(clip, detector, out, model=model, method="A6-WP", settle_frames=2, smooth=0.5)
+    res = track_video(clip, detector, out, model=model, method="A6-WP", track=TrackOptions(settle_frames=2, smooth=0.5))
     assert res.n_frames == 5 and res.n_found == 4
     assert [r["face_found"] for r in res.rows] == [True, True, False, True, True]
     assert [r["shape_fixed"] for r in res.rows] == [False, False, True, True, True]

@@ -17,8 +17,8 @@ from candidefit.fit.options import FitOptions
 from candidefit.geometry.rotations import rotation_from_euler
 from candidefit.io.landmarks import read_landmarks
 from candidefit.photo.detect import Detection, landmarks_box
-from candidefit.photo.pipeline import FaceFit, fit_image
-from candidefit.photo.tracking import track_video
+from candidefit.photo.pipeline import FaceFit, FrameStart, fit_image
+from candidefit.photo.tracking import TrackOptions, track_video
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
     WARM_START_LEAK,
@@ -58,10 +58,11 @@ def tracked(shared_dir, model, tmp_path_factory):
     out = {}
     for photo, motion, video, face_size, size in known_motion_videos(shared_dir / "images", detector, tmp):
         vertices: list = []
-        warm = track_video(video, detector, tmp / "warm", model=model, write_video=False,
+        warm = track_video(video, detector, tmp / "warm", model=model, track=TrackOptions(write_video=False),
                            on_frame=lambda k, face, v=vertices: v.append(
                                None if face is None else face.result.projected_vertices()))
-        cold = track_video(video, detector, tmp / "cold", model=model, write_video=False, warm_start=False)
+        cold = track_video(video, detector, tmp / "cold", model=model,
+                           track=TrackOptions(write_video=False, warm_start=False))
         out[photo, motion] = (warm, cold, vertices, face_size, size)
     return out
 
@@ -245,7 +246,7 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     frames = [np.zeros((1024, 1280, 3), np.uint8) + k for k in range(4)]
     clip = write_video(frames, tmp_path / "clip.avi")
     res = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "out", model=model,
-                      write_video=False)
+                      track=TrackOptions(write_video=False))
     assert [r["warm_start"] for r in res.rows] == [False, True, False, True]
     assert res.warm_start_rejected == [(2, "fit error")]
     s = res.summary()
@@ -269,12 +270,13 @@ def test_progress_callback_counts_every_frame_without_rich(annotated_face, model
     det = FixedDetector(annotated_face.landmarks)
     for max_frames, n in ((None, 6), (4, 4)):
         calls: list[tuple[int, int | None]] = []
-        res = track_video(clip, det, tmp_path / f"out{n}", model=model, write_video=False, max_frames=max_frames,
+        res = track_video(clip, det, tmp_path / f"out{n}", model=model,
+                          track=TrackOptions(write_video=False, max_frames=max_frames),
                           progress=lambda done, total, c=calls: c.append((done, total)))
         assert res.n_frames == n
         assert calls == [(k, n) for k in range(n + 1)]
     with pytest.raises(InputError, match="^progress must be a callable") as exc:
-        track_video(clip, det, tmp_path / "bad", model=model, write_video=False, progress=True)
+        track_video(clip, det, tmp_path / "bad", model=model, progress=True, track=TrackOptions(write_video=False))
     assert exc.value.param == "progress"
     assert not (tmp_path / "bad").exists()  # refused before anything is written
 
@@ -321,9 +323,10 @@ def _track_landmarks(seq, model, image_size, old_warm_start=False):
     guard, prev, shapes, fixed, out, rejected = WarmStartGuard(), None, [], None, [], 0
     for lm in seq:
         if old_warm_start:
-            fit = fit_image(frame, det, model=model, initial=prev, fixed_shape=fixed)
+            fit = fit_image(frame, det, model=model, start=FrameStart(initial=prev, fixed_shape=fixed))
         else:
-            fit, _, reason = fit_tracked_frame(frame, det, model, FitOptions(), prev, guard, fixed)
+            fit, _, reason = fit_tracked_frame(frame, det, model, FitOptions(), prev, guard,
+                                               FrameStart(fixed_shape=fixed))
             rejected += reason is not None
             guard.record(fit.faces[0])
         prev = fit.faces[0].result
@@ -398,7 +401,8 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
     pytest.importorskip("cv2")
     clip = write_video(_textured_frames(10), tmp_path / "still.avi")
     det = _CountingBoxDetector(annotated_face.landmarks)
-    res = track_video(clip, det, tmp_path / "every4", model=model, write_video=False, detect_every=4)
+    res = track_video(clip, det, tmp_path / "every4", model=model,
+                      track=TrackOptions(write_video=False, detect_every=4))
     assert det.detected == [0, 4, 8] and det.placed == 7
     assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
     s = res.summary()
@@ -411,13 +415,14 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
     assert all(np.isnan(r["confidence"]) for r in res.rows if not r["detected"])
     # every frame the same landmarks: the poses are those of detect_every=1, which never tracks
     det1 = _CountingBoxDetector(annotated_face.landmarks)
-    every1 = track_video(clip, det1, tmp_path / "every1", model=model, write_video=False, detect_every=1)
+    every1 = track_video(clip, det1, tmp_path / "every1", model=model,
+                         track=TrackOptions(write_video=False, detect_every=1))
     assert det1.detected == list(range(10)) and det1.placed == 0
     assert every1.summary()["frames_detected"] == 10
     np.testing.assert_allclose(_poses(res), _poses(every1), atol=1e-9)
     # a detector that cannot place landmarks in a box detects every frame whatever detect_every says
     plain = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "plain", model=model,
-                        write_video=False, detect_every=4)
+                        track=TrackOptions(write_video=False, detect_every=4))
     assert plain.summary()["frames_detected"] == 10 and plain.summary()["detect_every"] == 1
 
 
@@ -427,7 +432,7 @@ def test_jumping_face_is_redetected_on_the_jump_frame(annotated_face, model, tmp
     pytest.importorskip("cv2")
     clip = write_video(_textured_frames(9, jump_at=5), tmp_path / "jump.avi")
     det = _CountingBoxDetector(annotated_face.landmarks)
-    res = track_video(clip, det, tmp_path / "out", model=model, write_video=False, detect_every=30)
+    res = track_video(clip, det, tmp_path / "out", model=model, track=TrackOptions(write_video=False, detect_every=30))
     assert det.detected == [0, 5]
     assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 0, 1, 0, 0, 0]
     assert res.redetected == [(5, "box content changed")]
@@ -473,8 +478,8 @@ def test_dlib_jump_is_redetected_and_tracks_like_per_frame_detection(shared_dir,
     det = DlibDetector(upsample=0)
     img, box, _ = face_photo(shared_dir / "images", "image_0010.png", det)
     clip = jump_clip(img, 12, 6, tmp_path / "jump.avi")
-    res = track_video(clip, det, tmp_path / "n30", model=model, write_video=False, detect_every=30)
-    every1 = track_video(clip, det, tmp_path / "n1", model=model, write_video=False, detect_every=1)
+    res = track_video(clip, det, tmp_path / "n30", model=model, track=TrackOptions(write_video=False, detect_every=30))
+    every1 = track_video(clip, det, tmp_path / "n1", model=model, track=TrackOptions(write_video=False, detect_every=1))
     assert [r["detected"] for r in res.rows] == [1] + [0] * 5 + [1] + [0] * 5
     assert res.redetected == [(6, "box content changed")]
     assert res.n_found == every1.n_found == 12
@@ -493,8 +498,8 @@ def tracked_every10(shared_dir, model, tmp_path_factory):
 
     detector = DlibDetector(upsample=0)
     tmp = tmp_path_factory.mktemp("every10")
-    return {(photo, motion): track_video(video, detector, tmp / "out", model=model, write_video=False,
-                                         detect_every=10)
+    return {(photo, motion): track_video(video, detector, tmp / "out", model=model,
+                                         track=TrackOptions(write_video=False, detect_every=10))
             for photo, motion, video, _, _ in known_motion_videos(shared_dir / "images", detector, tmp)}
 
 

@@ -26,6 +26,7 @@ import candidefit.photo.tracking as tracking  # noqa: E402
 import candidefit.photo.warmstart as warmstart  # noqa: E402
 from candidefit.model.lookup import load_model  # noqa: E402
 from candidefit.photo.detect import DlibDetector  # noqa: E402
+from candidefit.photo.tracking import TrackOptions  # noqa: E402
 from videos import CachingDetector, face_photo, known_motion_videos, rotated_frames, write_video  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -46,7 +47,7 @@ def _track_as_before(video, detector, out, model, **kwargs):
 
     tracking.WarmStartGuard = _Accept
     try:
-        return tracking.track_video(video, detector, out, model=model, write_video=False, **kwargs)
+        return tracking.track_video(video, detector, out, model=model, **kwargs, track=TrackOptions(write_video=False))
     finally:
         warmstart.warm_start_point, tracking.WarmStartGuard = new_point, new_guard
 
@@ -68,14 +69,15 @@ def full_resolution() -> None:
             img, _, centre = face_photo(SHARED / "images", photo, detector, width=None)
             video = write_video(rotated_frames(img, centre, range(40)), tmp / f"{Path(photo).stem}_roll1.avi")
             size = (img.shape[1], img.shape[0])
-            cold = _poses(tracking.track_video(video, detector, tmp, model=model, write_video=False,
-                                               warm_start=False))
+            cold = _poses(tracking.track_video(video, detector, tmp, model=model,
+                                               track=TrackOptions(write_video=False, warm_start=False)))
             seen: list = []
             keep = lambda k, face, s=seen: s.append(face.result.projected_vertices())  # noqa: E731
             before = _poses(_track_as_before(video, detector, tmp, model, on_frame=keep))
             out_before = _outside(seen, size)
             seen.clear()
-            res = tracking.track_video(video, detector, tmp, model=model, write_video=False, on_frame=keep)
+            res = tracking.track_video(video, detector, tmp, model=model, on_frame=keep,
+                                       track=TrackOptions(write_video=False))
             after, out_after = _poses(res), _outside(seen, size)
             db, da = np.abs(before - cold).max(axis=0), np.abs(after - cold).max(axis=0)
             print(f"{Path(photo).stem} | " + " ".join(f"{v:.2f}" for v in db) + f", {out_before:.0f} | "
@@ -92,10 +94,10 @@ def main() -> None:
         tmp = Path(tmp)
         print("video | before: max |dyaw| |dpitch| |droll| | after: max |dyaw| |dpitch| |droll| | rejected")
         for photo, motion, video, _, _ in known_motion_videos(SHARED / "images", detector, tmp):
-            cold = _poses(tracking.track_video(video, detector, tmp, model=model, write_video=False,
-                                               warm_start=False))
+            cold = _poses(tracking.track_video(video, detector, tmp, model=model,
+                                               track=TrackOptions(write_video=False, warm_start=False)))
             before = np.abs(_poses(_track_as_before(video, detector, tmp, model)) - cold).max(axis=0)
-            res = tracking.track_video(video, detector, tmp, model=model, write_video=False)
+            res = tracking.track_video(video, detector, tmp, model=model, track=TrackOptions(write_video=False))
             after = np.abs(_poses(res) - cold).max(axis=0)
             print(f"{Path(photo).stem} {motion} | " + " ".join(f"{v:.2f}" for v in before) + " | "
                   + " ".join(f"{v:.2f}" for v in after) + f" | {len(res.warm_start_rejected)}")

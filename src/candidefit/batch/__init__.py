@@ -13,7 +13,7 @@ Needs the ``batch`` extra (``pip install 'candidefit[batch]'``: dask, distribute
 from __future__ import annotations
 
 from candidefit.batch.dataset import read
-from candidefit.batch.runner import BatchSummary, run
+from candidefit.batch.runner import BatchHooks, BatchSummary, run
 from candidefit.batch.work import BatchConfig, DetectorSpec
 
-__all__ = ["run", "read", "BatchSummary", "BatchConfig", "DetectorSpec"]
+__all__ = ["run", "read", "BatchConfig", "BatchHooks", "BatchSummary", "DetectorSpec"]

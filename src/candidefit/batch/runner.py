@@ -15,7 +15,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,12 +23,12 @@ from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler
-from candidefit.batch.work import PLUGIN_NAME, BatchConfig, DetectorSpec, WorkerState, partition_warnings, run_unit
+from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError
-from candidefit.fit.options import FitOptions, merge_options
+from candidefit.fit.options import merge_options
 from candidefit.util.paths import output_folder, shown_path
 
-__all__ = ["BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
+__all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
 
 #: Seconds to wait for a scheduler given by address before giving up.
 SCHEDULER_TIMEOUT_S = 10.0
@@ -326,68 +326,40 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None, workers: int | None = None,
-        options: FitOptions | None = None, *, detector: DetectorSpec | None = None, all_faces: bool = False,
-        min_score: float | None = None, every: int = 1, image_size: tuple[int, int] | None = None,
-        scheme: str = "ibug68", chunk_size: int = 250, video_chunk: int = 3000, max_pixels: int = 40_000_000,
-        overlays: bool = False,
-        resume: bool = True, retry_failed: bool = False, model=None,
-        progress: Callable[[int, int], None] | None = None, report: Callable[[str], None] | None = None,
-        warn: Callable[[str], None] | None = None, **fit_kwargs) -> BatchSummary:
-    """Fit every face of ``inputs`` on a Dask cluster into the Parquet dataset ``out``.
+@dataclass(frozen=True)
+class BatchHooks:
+    """Where :func:`run` reports: ``progress(done, total)`` with the items (faces, photos,
+    frames) done; ``report(line)`` the cluster and its dashboard; ``warn(line)`` each problem
+    found while planning and each warning of the workers' fits (default :func:`warnings.warn`).
+
+    >>> BatchHooks().progress is None
+    True
+    """
+
+    progress: Callable[[int, int], None] | None = None
+    report: Callable[[str], None] | None = None
+    warn: Callable[[str], None] | None = None
+
+
+def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = None, *,
+        scheduler: str | None = None, workers: int | None = None, resume: bool = True, retry_failed: bool = False,
+        model=None, hooks: BatchHooks | None = None, **fit_kwargs) -> BatchSummary:
+    """Fit every face of ``inputs`` on a Dask cluster into the Parquet dataset ``out`` (docs/batch.md).
 
     Parameters
     ----------
     inputs : sequence of str or Path
         Photos, folders (recursive), videos, landmark files (``.pts``/``.json``, with the photo
-        of the same stem beside them or ``image_size``), MUCT-style landmark tables (``.csv``).
-    out : str or Path
-        The dataset folder (created).
+        of the same stem beside them or ``config.image_size``), MUCT-style tables (``.csv``).
+    config : BatchConfig, optional
+        The settings that shape the rows; ``fit_kwargs`` (``method=``, ...) override its options.
     scheduler : str, optional
         A Dask scheduler's address (``tcp://host:8786``); default: a local cluster of
-        ``workers`` processes, started and shut down here.
-    workers : int, optional
-        Local worker processes (default: the CPUs this process may use).
-    options : FitOptions, optional
-        Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ...) override them.
-    detector : DetectorSpec, optional
-        The face detector of photos and video frames (default dlib's HOG detector; ``name``
-        ``mediapipe`` for MediaPipe Face Mesh).
-    all_faces, min_score
-        As for :func:`candidefit.photo.pipeline.fit_image`.
-    every : int
-        Every ``every``-th video frame (>= 1).
-    image_size : (int, int), optional
-        Of landmark files without a photo.
-    scheme : str
-        Scheme of landmark files.
-    chunk_size : int
-        MUCT rows per unit (>= 1).
-    video_chunk : int
-        Video frames per unit (>= 1): a killed run resumes at the first range of frames not
-        written. The rows do not depend on it, but a dataset keeps the value it was made with.
-    max_pixels : int
-        Larger photos are refused.
-    overlays : bool
-        Also write each photo's overlay, JSON and meshes under ``out/_overlays/``.
+        ``workers`` processes (default: the usable CPUs), started and shut down here.
     resume : bool
-        Keep the partitions on disk and fit only the missing units (default); False removes the
-        dataset first (``--restart``).
+        Fit only the units not on disk (default); False removes the dataset first.
     retry_failed : bool
         Also refit the units whose partition holds an error row.
-    model : CandideModel, optional
-    progress : callable(done, total), optional
-        Called with the items (faces, photos, frames) done so far and their total.
-    report : callable(str), optional
-        Receives one line each: the cluster and its dashboard address.
-    warn : callable(str), optional
-        Receives one line per problem found while planning (skipped table rows, unreadable
-        inputs) and per warning of the workers' fits (a truncated video); default
-        :func:`warnings.warn`.
-
-    Returns
-    -------
-    BatchSummary
 
     Raises
     ------
@@ -403,20 +375,11 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     _require_dask()
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
-    for name, value in (("workers", workers), ("every", every), ("chunk_size", chunk_size),
-                        ("video_chunk", video_chunk)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-            raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
-    warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
-    report = report if report is not None else (lambda _msg: None)
-    model = model if model is not None else load_model()
-    config = BatchConfig(options=merge_options(options, fit_kwargs), detector=(detector or DetectorSpec()).validated(),
-                         all_faces=bool(all_faces), min_score=min_score, every=every,
-                         image_size=None if image_size is None else (int(image_size[0]), int(image_size[1])),
-                         scheme=scheme, chunk_size=chunk_size, video_chunk=video_chunk, max_pixels=max_pixels,
-                         overlays=bool(overlays),
-                         out=str(out))
-    units = _planned(inputs, config, warn)  # nothing to fit: one error, before any folder or cluster
+    config = _checked(config if config is not None else BatchConfig(), workers, out, fit_kwargs)
+    hooks = hooks if hooks is not None else BatchHooks()
+    lines = _Lines(hooks.report if hooks.report is not None else (lambda _msg: None),
+                   hooks.warn if hooks.warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3)))
+    units = _planned(inputs, config, lines.warn)  # nothing to fit: one error, before any folder or cluster
     if scheduler:
         check_scheduler(scheduler, SCHEDULER_TIMEOUT_S)  # before any folder is made
     out = Path(out)
@@ -425,13 +388,26 @@ def run(inputs: Sequence | str | os.PathLike, out, scheduler: str | None = None,
     if shown_path(out) != os.fspath(out):  # Arrow takes paths as UTF-8 text only
         raise InputError("the folder's name is not UTF-8, which Parquet (Arrow) cannot open; choose another",
                          str(out), param="out")
+    job = _Job(config, model if model is not None else load_model(), out, scheduler, workers, lines, hooks.progress)
     with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
         folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
-        summary = _run_dataset(units, folders, config, model, out, scheduler, workers, resume, retry_failed,
-                               _Lines(report, warn), progress)
+        summary = _run_dataset(job, units, folders, resume, retry_failed)
     summary.seconds = time.perf_counter() - t0
     summary.faces_per_s = summary.faces_run / summary.seconds if summary.seconds > 0 else 0.0
     return summary
+
+
+def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) -> BatchConfig:
+    """``config`` with its options merged with ``fit_kwargs``, its values normalised and ``out``
+    set; InputError naming a count that is not a whole number >= 1."""
+    for name, value in (("workers", workers), ("every", config.every), ("chunk_size", config.chunk_size),
+                        ("video_chunk", config.video_chunk)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
+    size = config.image_size
+    return replace(config, options=merge_options(config.options, fit_kwargs), detector=config.detector.validated(),
+                   all_faces=bool(config.all_faces), image_size=None if size is None else (int(size[0]), int(size[1])),
+                   overlays=bool(config.overlays), out=str(out))
 
 
 @dataclass(frozen=True)
@@ -442,13 +418,27 @@ class _Lines:
     warn: Callable[[str], None]
 
 
-def _run_dataset(units, folders: list[str], config, model, out: Path, scheduler, workers, resume: bool,
-                 retry_failed: bool, lines: _Lines, progress) -> BatchSummary:
-    """The run on the locked dataset ``out``: check it, plan against what it holds, fit what is
-    missing; the summary (without its times). ``folders``: the folder inputs (their records)."""
+@dataclass(frozen=True)
+class _Job:
+    """What a run's steps share: the settings, the model, the dataset folder, the cluster asked
+    for, where the lines and the progress go."""
+
+    config: BatchConfig
+    model: Any
+    out: Path
+    scheduler: str | None
+    workers: int | None
+    lines: _Lines
+    progress: Callable[[int, int], None] | None
+
+
+def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool) -> BatchSummary:
+    """The run on the locked dataset ``job.out``: check it, plan against what it holds, fit what
+    is missing; the summary (without its times). ``folders``: the folder inputs (their records)."""
+    out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
-    fingerprint, settings = config.fingerprint(), _settings(config)
+    fingerprint, settings = job.config.fingerprint(), _settings(job.config)
     if not resume:
         dataset.remove_dataset(out)
         previous = None
@@ -468,10 +458,10 @@ def _run_dataset(units, folders: list[str], config, model, out: Path, scheduler,
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary = BatchSummary(output=str(out), units=len(units), units_run=len(todo))
-    if not todo and progress is not None:
-        progress(done, total)
+    if not todo and job.progress is not None:
+        job.progress(done, total)
     if todo:
-        done = _run_units(todo, config, model, out, scheduler, workers, summary, lines, progress, done, total)
+        _run_units(job, todo, summary, done, total)
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
@@ -480,8 +470,7 @@ def _run_dataset(units, folders: list[str], config, model, out: Path, scheduler,
 
 def _planned(inputs, config, warn) -> list:
     """The units of ``inputs`` (:func:`candidefit.batch.plan.plan_units`), the planning's warnings
-    passed on to ``warn``; an InputError (one line) when no unit has anything to fit (every input
-    missing, unreadable, an empty table or one of another header)."""
+    passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
     if not any(u.fits for u in units):
@@ -493,37 +482,36 @@ def _planned(inputs, config, warn) -> list:
     return units
 
 
-def _run_units(todo, config, model, out: Path, scheduler, workers, summary: BatchSummary, lines: _Lines,
-               progress, done: int, total: int) -> int:
+def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) -> int:
     """Send ``todo`` to the cluster and write each partition as it comes back; the items done."""
     from distributed import as_completed
 
-    with _Cluster(scheduler, workers) as c:
+    with _Cluster(job.scheduler, job.workers) as c:
         client = c.client
         info = client.scheduler_info()
         summary.workers = len(info.get("workers", {}))
-        summary.scheduler = str(info.get("address", scheduler or ""))
+        summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
-        lines.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
-        lines.report(f"dashboard: {summary.dashboard}" if summary.dashboard
-                     else "dashboard: not available (pip install bokeh)")
-        client.register_plugin(BatchPlugin(model), name=PLUGIN_NAME)
-        if progress is not None:
-            progress(done, total)
-        futures = {client.submit(run_unit, u, config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
+        job.lines.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
+        job.lines.report(f"dashboard: {summary.dashboard}" if summary.dashboard
+                         else "dashboard: not available (pip install bokeh)")
+        client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
+        if job.progress is not None:
+            job.progress(done, total)
+        futures = {client.submit(run_unit, u, job.config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
                    for u in todo}
         for fut in as_completed(list(futures)):
             unit = futures[fut]
             try:
                 data = fut.result()
             except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: recorded
-                data = _error_partition(unit, model, exc)
-            dataset.write_partition(out, unit.key, data)
+                data = _error_partition(unit, job.model, exc)
+            dataset.write_partition(job.out, unit.key, data)
             for note in partition_warnings(data):  # a worker's warnings, reported here (one line each)
-                lines.warn(note)
+                job.lines.warn(note)
             done += unit.n_items
-            if progress is not None:
-                progress(done, total)
+            if job.progress is not None:
+                job.progress(done, total)
         try:
             summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
         except Exception:  # noqa: BLE001 - a measurement, never a reason to fail

@@ -298,14 +298,14 @@ class PhotoChunk(WorkUnit):
         return len(self.files)
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        from candidefit.photo.pipeline import fit_image
+        from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
 
         out: list[dict[str, Any]] = []
         for path in self.files:
             try:
-                fit = fit_image(path, state.detector(config), all_faces=config.all_faces, model=state.model,
-                                options=config.options, min_score=config.min_score,
-                                max_pixels=config.max_pixels, fitters=state.fitters)
+                fit = fit_image(path, state.detector(config), model=state.model, options=config.options,
+                                search=FaceSearch(config.all_faces, config.min_score, config.max_pixels),
+                                start=FrameStart(fitters=state.fitters))
                 out += _image_rows(self, state, config, len(out), fit, path)
                 if config.overlays and fit.faces:
                     state.write_overlay(fit, config, self, path)
@@ -324,15 +324,15 @@ class LandmarkFile(WorkUnit):
     scheme: str = "ibug68"
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        from candidefit.photo.pipeline import fit_image
+        from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
 
         try:
             if self.image is None and self.image_size is None:
                 raise InputError("no photo of the same name beside the landmark file, and no image_size given",
                                  self.source, param="image_size")
             fit = fit_image(self.image, landmarks=self.source, scheme=self.scheme, model=state.model,
-                            options=config.options, image_size=self.image_size, max_pixels=config.max_pixels,
-                            fitters=state.fitters)
+                            options=config.options, image_size=self.image_size,
+                            search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
             rows = _image_rows(self, state, config, 0, fit, self.image or self.source)
             if config.overlays and fit.faces and self.image is not None:
                 state.write_overlay(fit, config, self, self.source)
@@ -372,7 +372,7 @@ class VideoFile(WorkUnit):
 
     def rows(self, state, config) -> list[dict[str, Any]]:
         from candidefit.photo.imaging import iter_video_frames
-        from candidefit.photo.pipeline import fit_image
+        from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
 
         out: list[dict[str, Any]] = []
         try:
@@ -389,8 +389,9 @@ class VideoFile(WorkUnit):
                     continue
                 t = time.perf_counter()
                 try:
-                    fit = fit_image(frame, state.detector(config), all_faces=config.all_faces, model=state.model,
-                                    options=config.options, min_score=config.min_score, fitters=state.fitters)
+                    fit = fit_image(frame, state.detector(config), model=state.model, options=config.options,
+                                    search=FaceSearch(config.all_faces, config.min_score),
+                                    start=FrameStart(fitters=state.fitters))
                     fit.timing["read"] = 0.0
                     out += _image_rows(self, state, config, len(out), fit, None, index, time_s, False)
                 except Exception as exc:  # noqa: BLE001 - recorded against this frame

@@ -106,7 +106,7 @@ def batch(
     json_out: bool = JsonOpt,
 ):
     """Fit every face of a collection on Dask into a resumable Parquet dataset (one row per face)."""
-    from candidefit.batch import DetectorSpec, run
+    from candidefit.batch import BatchConfig, BatchHooks, DetectorSpec, run
     from candidefit.model.lookup import load_model
 
     if resume and restart:
@@ -119,15 +119,13 @@ def batch(
     check_image_size(image_size)
     m = load_model(model)
     with _items_bar(progress and not json_out) as bar, _flags():
-        summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
-                      detector=DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn),
-                      all_faces=all_faces, min_score=detection.min_score,
-                      every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
-                      video_chunk=video_chunk, max_pixels=max_px,
-                      overlays=overlays, resume=not restart, retry_failed=retry_failed, model=m,
-                      progress=bar,
-                      report=lambda line: stderr_line(printable(line)),
-                      warn=lambda line: warning_line(printable(line)))
+        detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
+        config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
+                             every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
+                             video_chunk=video_chunk, max_pixels=max_px, overlays=overlays)
+        hooks = BatchHooks(bar, lambda line: stderr_line(printable(line)), lambda line: warning_line(printable(line)))
+        summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
+                      resume=not restart, retry_failed=retry_failed, model=m, hooks=hooks)
     _report(summary, json_out)
 
 

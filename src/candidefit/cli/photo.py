@@ -27,6 +27,7 @@ import signal
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -243,6 +244,7 @@ def fit(
     """
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import output_names
+    from candidefit.photo.pipeline import FaceSearch
 
     _check_mesh_frame(mesh_frame)
     images = _fit_photos(images, image, image_size, landmarks)
@@ -255,9 +257,8 @@ def fit(
     detect = landmarks is None
     job = _FitJob(detection.detector() if detect else None, detection.detector_name,
                   detection.used() if detect else {}, out_dir, json_out,
-                  fit_kw={"landmarks": landmarks, "scheme": scheme, "all_faces": all_faces, "model": m,
-                          "options": options, "image_size": image_size, "min_score": detection.min_score,
-                          "max_pixels": max_px},
+                  fit_kw={"landmarks": landmarks, "scheme": scheme, "model": m, "options": options,
+                          "image_size": image_size, "search": FaceSearch(all_faces, detection.min_score, max_px)},
                   write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame})
     inputs: list = images if images else [None]
     note_cold_kernels()
@@ -443,16 +444,16 @@ def track(
     videos = _track_videos(videos, source)  # a bad --source is refused before the fitting code loads
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir, output_names
+    from candidefit.photo.tracking import TrackOptions
 
     _check_track_options(max_frames, columns, smooth, settle_frames)
     options = fitting.options()
     m = load_model(model)
     check_output_dir(output)
     job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
-                    track_kw={"options": options, "settle_frames": settle_frames, "share_shape": share_shape,
-                              "warm_start": warm_start, "smooth": smooth, "write_video": video_out,
-                              "max_frames": max_frames, "min_score": detection.min_score, "detect_every": detect_every,
-                              "columns": columns, "openface": openface, "gltf": gltf},
+                    options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
+                                                         detection.min_score, max_frames, video_out, columns,
+                                                         openface, gltf),
                     output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):
@@ -489,10 +490,10 @@ class _TrackJob(_Tally):
     its warnings and files, or its error on one line, and go on."""
 
     def __init__(self, new_detector: Callable[[], object], used: dict, source: str | None, json_out: bool, *,
-                 model, track_kw: dict, output: Path, progress: bool) -> None:
+                 model, options, track, output: Path, progress: bool) -> None:
         super().__init__()
         self.new_detector, self.used, self.source, self.json_out = new_detector, used, source, json_out
-        self.model, self.track_kw, self.output, self.progress = model, track_kw, output, progress
+        self.model, self.options, self.track, self.output, self.progress = model, options, track, output, progress
         self.detector = new_detector()  # bad settings: exit 2, before any video is opened
 
     def run(self, video: Path, name: str, note: str | None) -> None:
@@ -526,11 +527,11 @@ class _TrackJob(_Tally):
         from candidefit.photo.tracking import track_video
 
         with _frame_bar() as bar:
-            return track_video(video, self.detector, self.output, model=self.model, progress=bar if self.progress
-                               else None, name=name, on_frame=self._on_frame(counts),
-                               frames=None if self.source is None else open_source(self.source),
-                               manifest={**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})},
-                               **self.track_kw)
+            manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
+            return track_video(video, self.detector, self.output, model=self.model, options=self.options,
+                               track=replace(self.track, name=name, manifest=manifest),
+                               progress=bar if self.progress else None, on_frame=self._on_frame(counts),
+                               frames=None if self.source is None else open_source(self.source))
 
     def _on_frame(self, counts: Counter) -> Callable[[int, object], None]:
         """The per-frame callback: count the frame's warnings; live (``--source``, no ``--json``)
@@ -627,6 +628,7 @@ def demo(
     """Detect and fit the faces of the shared demo photos; write overlays + JSON, print a table."""
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
+    from candidefit.photo.pipeline import FaceSearch
 
     folder, names = _demo_photos(images_dir)
     options = fitting.options()
@@ -639,7 +641,7 @@ def demo(
     tally, rows = _Tally(), []
     for name in names:  # four photos
         row = _demo_fit(folder / name, detector, detection.detector_name, used, output, tally, model=m,
-                        options=options, max_pixels=max_px, min_score=detection.min_score)
+                        options=options, search=FaceSearch(min_score=detection.min_score, max_pixels=max_px))
         rows += [(name, *row)] if row else []
     if json_out:
         _print_json({"output": str(output), **used, "images": tally.entries})

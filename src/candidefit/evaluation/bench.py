@@ -474,7 +474,7 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
 
     from candidefit.photo.detectors import detector_scheme, make_detector
     from candidefit.photo.imaging import iter_video_frames
-    from candidefit.photo.tracking import track_video
+    from candidefit.photo.tracking import TrackOptions, track_video
 
     det = make_detector(detector, tracking=True, detect_scale=detect_scale)  # a bad setting: before any frame
     frames = iter_video_frames(video)  # a missing or corrupt video: InputError before anything runs
@@ -490,7 +490,8 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
     decode = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         c0, w0 = time.process_time(), time.perf_counter()
-        res = track_video(video, det, tmp, model=model, method=method, write_video=False, max_frames=max_frames)
+        res = track_video(video, det, tmp, model=model, method=method,
+                          track=TrackOptions(write_video=False, max_frames=max_frames))
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     if not res.complete:  # track_video keeps an interrupted run's frames; a benchmark of them is no result
         raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)

@@ -33,8 +33,22 @@ __all__ = [
 def _read_pts(text: str, path: Path) -> np.ndarray:
     lines = _lines(text)
     last = max(ln for ln, s in lines if s)  # the file is not blank (checked by _read_text)
-    i, declared, decl_line = 0, None, None
-    # header: "version: 1", "n_points: 68" (any order, blank lines and '#'/'//' comments allowed)
+    i, declared, decl_line = _pts_header(lines, path, last)
+    rows, close, i = _pts_points(lines, i + 1, declared, decl_line, path)
+    if close is None:
+        raise InputError("missing '}' closing the point list", path, last)
+    if len(rows) != declared:
+        raise InputError(f"n_points: {declared} (line {decl_line}) but {len(rows)} points listed", path, close)
+    for ln, s in lines[i:]:
+        if s and not s.startswith("#"):
+            raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
+    return np.array(rows, dtype=np.float64).reshape(-1, 2)
+
+
+def _pts_header(lines: list, path: Path, last: int) -> tuple[int, int, int]:
+    """The ``.pts`` header (``version:``, ``n_points:`` in any order, comments allowed): the index
+    of the ``{`` line, the points declared and the line declaring them."""
+    i, declared, decl_line = 0, None, 0
     while i < len(lines):
         ln, s = lines[i]
         if not s or s.startswith("#") or s.startswith("//"):
@@ -61,17 +75,21 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
         raise InputError("missing '{' opening the point list", path, last)
     if declared is None:
         raise InputError("missing 'n_points:' line before '{'", path, lines[i][0])
-    i += 1
+    return i, declared, decl_line
+
+
+def _pts_points(lines: list, i: int, declared: int, decl_line: int,
+                path: Path) -> tuple[list[tuple[float, float]], int | None, int]:
+    """The ``x y`` lines from ``lines[i]`` on: the points, the line of ``}`` (None: missing) and
+    the index after it."""
     rows: list[tuple[float, float]] = []
-    close = None
     while i < len(lines):
         ln, s = lines[i]
         i += 1
         if not s:
             continue
         if s == "}":
-            close = ln
-            break
+            return rows, ln, i
         parts = s.split()
         if len(parts) != 2:
             if "{" in s:
@@ -81,14 +99,7 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
             raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'",
                              path, ln)
         rows.append((_number(parts[0], path, ln), _number(parts[1], path, ln)))
-    if close is None:
-        raise InputError("missing '}' closing the point list", path, last)
-    if len(rows) != declared:
-        raise InputError(f"n_points: {declared} (line {decl_line}) but {len(rows)} points listed", path, close)
-    for ln, s in lines[i:]:
-        if s and not s.startswith("#"):
-            raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
-    return np.array(rows, dtype=np.float64).reshape(-1, 2)
+    return rows, None, i
 
 
 def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
@@ -214,36 +225,18 @@ _READERS = (".pts", ".csv", ".json")
 
 
 def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
-    """Read 2D landmarks from a ``.pts``, ``.csv`` or ``.json`` file.
+    r"""Read 2D landmarks (n, 2) in file (or index) order from a ``.pts`` (iBUG), ``.csv``
+    (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with a
+    ``landmarks`` or ``points`` list); formats in docs/landmarks.md.
 
-    Formats
-    -------
-    ``.pts``
-        ``version: 1``, ``n_points: N``, ``{``, N lines ``x y``, ``}`` (iBUG / 300-W; any
-        white space, CRLF or LF line ends).
-    ``.csv``
-        One point per line, ``x,y`` or ``index,x,y`` (0-based index, any order), optional
-        header line (e.g. ``x,y`` or ``index,x,y``); ``#`` comment and blank lines skipped.
-    ``.json``
-        A list of ``[x, y]``, or an object with a ``"landmarks"`` or ``"points"`` list.
+    ``n_points``: if given, the file must hold exactly this many points. Raises InputError
+    naming the file and line for anything malformed.
 
-    Parameters
-    ----------
-    path : str or Path
-    n_points : int, optional
-        If given, the file must hold exactly this many points.
-
-    Returns
-    -------
-    ndarray, shape (n, 2), float64
-        Pixel coordinates, in file (or index) order.
-
-    Raises
-    ------
-    InputError
-        Naming the file and line, for: unknown extension, unreadable/empty/binary file, missing
-        brace, n_points mismatch, wrong column count, non-number, NaN or infinity, invalid JSON,
-        or a point count different from ``n_points``.
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "two.csv"
+    >>> _ = p.write_text("x,y\n1,2\n3,4\n")
+    >>> read_landmarks(p).tolist()
+    [[1.0, 2.0], [3.0, 4.0]]
     """
     path = Path(path)
     ext = path.suffix.lower()
@@ -264,28 +257,25 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
 
 
 def format_pts(landmarks) -> str:
-    """The text of a ``.pts`` file for ``landmarks`` (n, 2); full float precision."""
+    """The text of a ``.pts`` file for ``landmarks`` (n, 2); full float precision.
+
+    >>> print(format_pts([[1.5, 2.0], [3.0, 4.25]]), end="")
+    version: 1
+    n_points: 2
+    {
+    1.5 2.0
+    3.0 4.25
+    }
+    """
     lm = _check_points(landmarks)
     body = "\n".join(f"{repr(float(x))} {repr(float(y))}" for x, y in lm)
     return f"version: 1\nn_points: {lm.shape[0]}\n{{\n{body}\n}}\n"
 
 
 def write_pts(path, landmarks) -> Path:
-    """Write ``landmarks`` (n, 2) as an iBUG ``.pts`` file, atomically.
-
-    :func:`read_landmarks` of the written file gives back ``landmarks`` exactly.
-
-    Parameters
-    ----------
-    path : str or Path
-    landmarks : array_like, shape (n, 2)
-
-    Returns
-    -------
-    Path
-    """
-    text = format_pts(landmarks)
-    return write_file(path, text)
+    """Write ``landmarks`` (n, 2) as an iBUG ``.pts`` file atomically (:func:`read_landmarks`
+    gives them back exactly); returns ``path``."""
+    return write_file(path, format_pts(landmarks))
 
 
 def _check_points(landmarks) -> np.ndarray:
@@ -298,18 +288,12 @@ def _check_points(landmarks) -> np.ndarray:
 
 
 def inter_ocular_distance(landmarks68) -> np.ndarray | float:
-    """Inter-ocular distance: between the outer eye corners, iBUG points 36 and 45.
+    """Distance between the outer eye corners (iBUG points 36 and 45), the 300-W error's
+    normaliser; ``landmarks68`` (68, D) or (B, 68, D) gives a float or (B,).
 
-    This is the normalisation of the 300-W error measure (mean point-to-point error divided by
-    the outer-corner distance).
-
-    Parameters
-    ----------
-    landmarks68 : array_like, shape (68, D) or (B, 68, D)
-
-    Returns
-    -------
-    float or ndarray, shape (B,)
+    >>> lm = np.zeros((68, 2)); lm[45] = (3.0, 4.0)
+    >>> inter_ocular_distance(lm)
+    5.0
     """
     lm = np.asarray(landmarks68, dtype=np.float64)
     if lm.ndim < 2 or lm.shape[-2] != 68:

@@ -1,9 +1,5 @@
-"""The output set of a fitted photo (:func:`write_outputs`: ``NAME_overlay.png``, the meshes
-``NAME_face{k}.*``, then ``NAME.json``) and the names of output sets: distinct and short
-enough (:func:`output_name`, :func:`output_names`), in a folder checked first
-(:func:`check_output_dir`). The files of one input are written under temporary names and
-committed together with their JSON manifest last (:class:`candidefit.io.fileset.FileSet`).
-"""
+"""The output set of a fitted photo (:func:`write_outputs`) and the names of output sets
+(:func:`output_name`, :func:`output_names`) in a folder checked first (:func:`check_output_dir`)."""
 
 from __future__ import annotations
 
@@ -42,14 +38,8 @@ __all__ = [
 
 
 def check_output_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed, make sure files can be written into it, and remove the
-    temporary files earlier runs killed there left (:func:`candidefit.util.atomic.remove_stale_temp_files`).
-
-    Raises
-    ------
-    InputError
-        Naming the folder, if it is a file or cannot be created or written into.
-    """
+    """Create ``path`` if needed, check that files can be written into it and remove the
+    temporary files killed runs left there; InputError naming the folder otherwise."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError("output folder is a file", path)
@@ -73,15 +63,14 @@ def _fs_len(text: str) -> int:
 
 
 def output_name(stem: str) -> tuple[str, str | None]:
-    """The output name for an input of file stem ``stem``, and a note if it had to change.
+    """The output name for an input of file stem ``stem``, and a note if it had to change: cut to
+    :data:`MAX_NAME_BYTES` bytes plus ``-`` and 8 hex digits of its SHA-256, or given a leading
+    ``_`` when it starts like candidefit's temporary files.
 
-    A stem longer than :data:`MAX_NAME_BYTES` bytes is cut and given ``-`` and 8 hex digits of
-    its SHA-256 (so different long stems stay different); one that starts like candidefit's
-    temporary files (``.candidefit-tmp-``) gets a leading ``_``.
-
-    Returns
-    -------
-    (str, str or None)
+    >>> output_name("einstein")
+    ('einstein', None)
+    >>> output_name("x" * 300)[0][-9:]
+    '-0d4e2ca9'
     """
     name, note = stem, None
     if _fs_len(name) > MAX_NAME_BYTES:
@@ -100,15 +89,11 @@ def output_name(stem: str) -> tuple[str, str | None]:
 
 
 def output_names(stems: Sequence[str]) -> list[tuple[str, str | None]]:
-    """Distinct output names for inputs of the given stems, deterministic in input order.
+    """Distinct output names (with a note when not the plain stem), in input order: later
+    inputs of a stem get ``-2``, ``-3``, ...
 
-    The first input of a stem keeps it (shortened by :func:`output_name` if too long); later
-    ones get ``-2``, ``-3``, ... (``a/obama.jpg``, ``b/obama.jpg`` -> ``obama``, ``obama-2``).
-
-    Returns
-    -------
-    list of (str, str or None)
-        The name of each input, and a note when it is not the plain stem.
+    >>> [name for name, _ in output_names(["obama", "einstein", "obama"])]
+    ['obama', 'einstein', 'obama-2']
     """
     taken: set[str] = set()
     out = []
@@ -142,21 +127,8 @@ def _face_thickness(shape, landmarks: np.ndarray) -> int:
 
 def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.ndarray | None = None,
                   thickness: int | None = None) -> np.ndarray:
-    """The image with every fitted face drawn: wireframe, landmarks (dots), fitted positions (crosses).
-
-    Parameters
-    ----------
-    fit : ImageFit
-    model : CandideModel, optional
-        Source of the triangles (default: those of the first result).
-    image : ndarray, optional
-        Draw on this image instead of ``fit.image``.
-
-    Returns
-    -------
-    ndarray
-        A new BGR image.
-    """
+    """A new BGR image: ``image`` (default ``fit.image``) with every fitted face drawn (wireframe
+    with ``model``'s triangles, landmarks as dots, fitted positions as crosses)."""
     from candidefit.photo.imaging import draw_overlay, mesh_edges
 
     out = fit.image if image is None else image
@@ -182,48 +154,27 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
                   overlay: bool = True, gltf: bool = False, extra: dict[str, Any] | None = None,
                   mesh_frame: str = "y-up") -> dict[str, Any]:
-    """Write ``NAME.json``, ``NAME_overlay.png`` and ``NAME_face{k}.obj`` / ``.ply`` as one set
-    (and ``NAME_face{k}.morph.glb`` with ``gltf``).
-
-    The files are written under temporary names and committed together, ``NAME.json`` last
-    (:class:`candidefit.io.fileset.FileSet`): files of an earlier result of the same name that
-    this one does not have (``NAME_face1.*`` of an earlier ``--all-faces`` run) are removed in
-    the same commit, and if anything fails (or the run is interrupted) no file of this set is
-    left and the earlier set stays as it was.
+    """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (and with
+    ``gltf`` ``NAME_face{k}.morph.glb``) as one set, committed together with the JSON last
+    (:class:`candidefit.io.fileset.FileSet`; on failure the earlier set stays).
 
     Parameters
     ----------
-    fit : ImageFit
-    out_dir : str or Path
-        Created if missing (:func:`check_output_dir` also checks it can be written into).
     name : str, optional
         File stem; default the image file's stem (``'landmarks'`` without an image file).
     model : CandideModel, optional
-        Triangles for the overlay (default: the result's; the meshes are the result's own,
-        :meth:`candidefit.fit.result.FitResult.mesh_bytes`).
+        Triangles for the overlay, the model of the glTF files (default :func:`load_model`).
     meshes : sequence of str
-        Mesh file types per face (:meth:`FitResult.mesh_bytes`: the head pose's frame
-        ``mesh_frame``, normals, texture coordinates); a face without a head pose gets none (its
-        JSON warnings say why).
-    overlay : bool
-        Write the overlay (skipped when there is no image).
-    gltf : bool
-        Write ``NAME_face{k}.morph.glb`` per face: the units as morph targets, the head pose as
-        the node transform (:meth:`candidefit.fit.result.FitResult.gltf_bytes`; ``model``
-        default :func:`candidefit.model.lookup.load_model`), also for a face without a head pose
-        (then in model coordinates).
+        Mesh types per face (:meth:`FitResult.mesh_bytes`, axes ``mesh_frame``: ``'y-up'`` or
+        ``'camera'``); a face without a head pose gets none.
     extra : dict, optional
-        Keys added to the JSON object (the command line's ``detector``, ``scheme``, ``notes``).
-    mesh_frame : {"y-up", "camera"}
-        The axes of the meshes (:meth:`FitResult.mesh_vertices`): y up (default) or OpenCV's
-        camera frame.
+        Keys added to the JSON object.
 
     Returns
     -------
     dict
-        The JSON object written: ``fit.to_dict()`` plus ``outputs``: ``name``, ``json``,
-        ``overlay``, ``meshes`` (paths), ``mesh_frame``, ``gltf`` (paths, only with ``gltf``) and ``files``
-        (``name``, ``bytes``, ``sha256`` of every file of the set but the JSON).
+        The JSON object written: ``fit.to_dict()`` plus ``outputs`` (``name``, ``json``,
+        ``overlay``, ``meshes``, ``mesh_frame``, ``gltf``, ``files``).
 
     Raises
     ------
@@ -240,33 +191,33 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
                                "meshes": [], "mesh_frame": mesh_frame}
-    gltf_model = (model if model is not None else load_model()) if gltf else None
-    if gltf_model is not None:
-        outputs["gltf"] = []
     with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
         if overlay and fit.image is not None:
             fname = f"{stem}_overlay.png"
             _write_bytes(files.temp(fname), encode_image(overlay_image(fit, model), ".png", out_dir / fname),
                          out_dir / fname)
             outputs["overlay"] = str(out_dir / fname)
+        gltf_model = (model if model is not None else load_model()) if gltf else None
+        if gltf_model is not None:
+            outputs["gltf"] = []
         for k, face in enumerate(fit.faces):
-            r = face.result
+            r, base = face.result, f"{stem}_face{k}"
             if gltf_model is not None:
-                fname = f"{stem}_face{k}.morph.glb"
-                _write_bytes(files.temp(fname), r.gltf_bytes(gltf_model), out_dir / fname)
-                outputs["gltf"].append(str(out_dir / fname))
-            if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
-                continue
-            for ext in meshes:
-                fname = f"{stem}_face{k}.{ext}"
-                _write_bytes(files.temp(fname), r.mesh_bytes(ext, path=out_dir / fname, frame=mesh_frame),
-                             out_dir / fname)
-                outputs["meshes"].append(str(out_dir / fname))
+                outputs["gltf"].append(_write_file(files, f"{base}.morph.glb", r.gltf_bytes(gltf_model)))
+            if r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+                outputs["meshes"] += [_write_file(files, f"{base}.{ext}", r.mesh_bytes(
+                    ext, path=out_dir / f"{base}.{ext}", frame=mesh_frame)) for ext in meshes]
         d = {**fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()
         d["outputs"] = outputs
         files.commit(d)
     return d
+
+
+def _write_file(files: FileSet, fname: str, data: bytes) -> str:
+    """Write ``data`` as ``fname`` of the set ``files``; its final path."""
+    _write_bytes(files.temp(fname), data, files.folder / fname)
+    return str(files.folder / fname)
 
 
 def _write_bytes(tmp: Path, data: bytes, shown_as: Path) -> None:

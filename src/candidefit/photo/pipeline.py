@@ -1,19 +1,6 @@
-"""Photos and videos end to end: detect faces, fit CANDIDE-3, write JSON, overlays, meshes, tables.
-
-Data flow::
-
-    image ─ detector ─▶ Detection (box, 68 landmarks) ─ fit_landmarks ─▶ FitResult
-          └────────────────────────────────────────────────────────────▶ FaceFit ─▶ ImageFit
-    ImageFit ─ write_outputs ─▶ NAME_overlay.png, NAME_face{k}.obj / .ply, then NAME.json
-
-Videos are tracked by :func:`candidefit.photo.tracking.track_video` (frame by frame with
-:mod:`candidefit.photo.warmstart`); the detectors are made by name in :mod:`candidefit.photo.detectors`.
-
-The files of one input are one set, written under temporary names and committed together with
-their JSON manifest last (:class:`candidefit.io.fileset.FileSet`); output names are made distinct
-and short enough by :func:`output_names`. Problems with the user's input are raised as
-:class:`candidefit.errors.InputError` naming the file.
-"""
+"""Photos end to end: detect faces (or take given landmarks), fit CANDIDE-3 to each
+(:func:`fit_image`); writing is :mod:`candidefit.photo.outputs`, videos
+:mod:`candidefit.photo.tracking`."""
 
 from __future__ import annotations
 
@@ -37,12 +24,7 @@ from candidefit.util.jsonable import to_jsonable
 if TYPE_CHECKING:
     from candidefit.photo.warmstart import WarmStart
 
-__all__ = [
-    "FaceFit",
-    "ImageFit",
-    "fit_image",
-]
-
+__all__ = ["FaceFit", "FaceSearch", "FrameStart", "ImageFit", "fit_image"]
 
 
 # --------------------------------------------------------------------------- results
@@ -50,28 +32,11 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class FaceFit:
-    """One fitted face of an image.
-
-    Attributes
-    ----------
-    result : FitResult
-        The estimator's result.
-    landmarks : ndarray, shape (M, 2)
-        All landmarks of the face in ``scheme`` order (pixels), as detected or read.
-    scheme : str
-        Landmark scheme name (``'ibug68'`` for the detector).
-    box : tuple of 4 float
-        Face box ``(x0, y0, x1, y1)``: the detector's, or the landmarks' bounding box.
-    confidence : float or None
-        Detector score (None for given landmarks).
-    timing : dict
-        Seconds per stage: ``detection``, ``landmarks``, ``fit`` (None where a stage did not
-        run separately, e.g. dlib's landmarks are found inside its detection call).
-    source : str
-        ``'detector'``, ``'landmarks'`` (read from a file or given as an array) or
-        ``'tracker'`` (a video frame's landmarks placed in the box from the previous frame's,
-        without detection: :class:`~candidefit.photo.warmstart.RedetectionPolicy`).
-    """
+    """One fitted face of an image: the result, all landmarks of ``scheme`` (pixels), the face
+    box ``(x0, y0, x1, y1)``, the detector's score (None for given landmarks), the seconds per
+    stage (``detection``, ``landmarks``, ``fit``; None where not run separately) and the
+    ``source``: ``'detector'``, ``'landmarks'`` (given) or ``'tracker'`` (placed in the previous
+    video frame's box)."""
 
     result: FitResult
     landmarks: np.ndarray = field(repr=False)
@@ -83,11 +48,7 @@ class FaceFit:
 
     def to_dict(self) -> dict[str, Any]:
         """``FitResult.to_dict()`` plus ``box``, ``confidence``, ``scheme``, ``source``,
-        ``all_landmarks`` (every landmark of the scheme) and ``timing``.
-
-        ``landmarks`` / ``projected_landmarks`` are the feature points the fit used and their
-        fitted positions (the rows ``landmark_indices`` of the scheme).
-        """
+        ``all_landmarks`` and ``timing``."""
         d = self.result.to_dict()
         d.update(to_jsonable({
             "box": list(self.box),
@@ -102,25 +63,10 @@ class FaceFit:
 
 @dataclass(frozen=True, eq=False)
 class ImageFit:
-    """The faces fitted in one image.
-
-    Attributes
-    ----------
-    source : str or None
-        The image file (None for an array).
-    image : ndarray or None
-        The ``HxWx3`` BGR image (None when only an image size was given).
-    image_size : (int, int)
-        ``(width, height)``.
-    faces : tuple of FaceFit
-        The picked face first (:func:`candidefit.photo.detect.select_faces`), then largest first.
-    n_detected : int or None
-        Faces the detector found, including those below the minimum score (more than
-        ``len(faces)`` unless all faces were asked for and all reached the minimum score); None
-        when no detection ran (the landmarks were given).
-    timing : dict
-        Seconds: ``read`` (image file), ``detection`` (all faces), ``fit`` (all faces), ``total``.
-    """
+    """The faces fitted in one image: the image file (None for an array), the BGR image (None
+    when only a size was given), ``(width, height)``, the faces (the pick first, then largest
+    first), how many the detector found (None: landmarks given), and the seconds (``read``,
+    ``detection``, ``fit``, ``total``)."""
 
     source: str | None
     image: np.ndarray | None = field(repr=False)
@@ -211,11 +157,10 @@ def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
     return lm, sch, time.perf_counter() - t
 
 
-def _detected_faces(img, detector, model: CandideModel, timing: dict, min_score: float | None, all_faces: bool,
+def _detected_faces(img, detector, model: CandideModel, timing: dict, search: FaceSearch,
                     face_size: float | None) -> tuple[list, int]:
-    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps (as
-    :func:`fit_image` lists them) and how many it found; the ``detection`` (and ``landmarks``)
-    seconds are set in ``timing``."""
+    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps, as
+    :func:`fit_image` lists them, and how many it found; sets the stage seconds in ``timing``."""
     if detector is None:
         raise InputError("no detector and no landmarks: give landmarks or install the detector")
     t = time.perf_counter()
@@ -224,7 +169,8 @@ def _detected_faces(img, detector, model: CandideModel, timing: dict, min_score:
     sized = face_size is not None and isinstance(detector, SizedDetector)
     dets = list(detector.detect_sized(img, face_size) if sized else detector.detect(img))
     timing["detection"] = time.perf_counter() - t
-    chosen = select_faces(dets, MIN_SCORE_DEFAULT if min_score is None else min_score, all_faces)
+    chosen = select_faces(dets, MIN_SCORE_DEFAULT if search.min_score is None else search.min_score,
+                          search.all_faces)
     det_timing = getattr(detector, "last_timing", None) or {}
     if det_timing.get("landmarks") is not None:  # the backend timed its two stages
         timing["detection"], timing["landmarks"] = det_timing["detection"], det_timing["landmarks"]
@@ -234,22 +180,48 @@ def _detected_faces(img, detector, model: CandideModel, timing: dict, min_score:
     return found, len(dets)
 
 
+@dataclass(frozen=True)
+class FaceSearch:
+    """Which faces :func:`fit_image` fits: every face scoring at least ``min_score``
+    (``all_faces``) or the pick of :func:`candidefit.photo.detect.select_faces`; detections
+    below ``min_score`` (default :data:`~candidefit.photo.detect.MIN_SCORE_DEFAULT`) are dropped;
+    an image file of more than ``max_pixels`` pixels is refused before it is decoded (0 or None:
+    no limit).
+
+    >>> FaceSearch(all_faces=True).min_score is None
+    True
+    """
+
+    all_faces: bool = False
+    min_score: float | None = None
+    max_pixels: int | None = DEFAULT_MAX_PIXELS
+
+
+@dataclass(frozen=True)
+class FrameStart:
+    """What a fit of one of many images (a video's frames) takes from the others: the warm
+    start of the first face (:func:`~candidefit.photo.warmstart.warm_start_point`), the shape
+    held fixed, the expected face width in pixels (a
+    :class:`~candidefit.photo.detect.SizedDetector` scans for it faster) and the model's
+    :class:`Fitters` (their setup precomputed once)."""
+
+    initial: FitResult | WarmStart | None = None
+    fixed_shape: np.ndarray | None = None
+    face_size: float | None = None
+    fitters: Fitters | None = None
+
+
 def fit_image(
     image,
     detector=None,
     *,
     landmarks=None,
     scheme: str | LandmarkScheme = "ibug68",
-    all_faces: bool = False,
     model: CandideModel | None = None,
     options: FitOptions | None = None,
     image_size: tuple[int, int] | None = None,
-    initial: FitResult | WarmStart | None = None,
-    fixed_shape: np.ndarray | None = None,
-    min_score: float | None = None,
-    max_pixels: int | None = DEFAULT_MAX_PIXELS,
-    fitters: Fitters | None = None,
-    face_size: float | None = None,
+    search: FaceSearch | None = None,
+    start: FrameStart | None = None,
     **fit_kwargs,
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
@@ -257,47 +229,18 @@ def fit_image(
     Parameters
     ----------
     image : str, Path, ndarray or None
-        Image file, or ``HxWx3`` ``uint8`` BGR array. None only with ``landmarks`` and
-        ``image_size`` (a fit without a picture).
+        Image file, or ``HxWx3`` ``uint8`` BGR array; None only with ``landmarks`` and
+        ``image_size`` ``(width, height)``.
     detector : LandmarkDetector, optional
-        E.g. :class:`candidefit.photo.detect.DlibDetector`; needed unless ``landmarks`` is given.
-    landmarks : str, Path or array_like (M, 2), optional
-        Landmarks of one face in ``scheme`` order (a ``.pts``/``.csv``/``.json`` file or an
-        array); the detector is not run.
-    scheme : str or LandmarkScheme
-        Scheme of ``landmarks`` (the detector's own scheme is used for detections).
-    all_faces : bool
-        Fit every detected face scoring at least ``min_score``; default only the pick of
-        :func:`candidefit.photo.detect.select_faces` (the largest face of comparable detector score).
-    model : CandideModel, optional
+        Needed unless ``landmarks`` (one face in ``scheme`` order: a ``.pts``/``.csv``/``.json``
+        file or an array) is given.
     options : FitOptions, optional
-        Fit options; ``fit_kwargs`` (``method=``, ``lambda_t=``, ``camera=``, ...) override them.
-    image_size : (int, int), optional
-        ``(width, height)`` when ``image`` is None.
-    initial : FitResult or WarmStart, optional
-        Warm start of the first face's fit, e.g.
-        :func:`~candidefit.photo.warmstart.warm_start_point` of the previous video frame's result.
-    fixed_shape : ndarray (14,), optional
-        Hold the shape parameters at these values (see :func:`candidefit.fit.fitting.fit_landmarks`).
-    min_score : float, optional
-        Detections scoring below this are dropped (default
-        :data:`candidefit.photo.detect.MIN_SCORE_DEFAULT`, ``--min-score``).
-    max_pixels : int or None
-        An image file of more pixels is refused before it is decoded (0 or None: no limit;
-        see :func:`candidefit.photo.imaging.read_image`).
-    fitters : Fitters, optional
-        The model's Fitters to fit with (a caller fitting many images, e.g. a video's frames,
-        passes one so that the setup is precomputed once); default: new ones.
-    face_size : float, optional
-        The expected face box width in pixels (the tracker's re-detection: the previous frame's
-        face): a :class:`candidefit.photo.detect.SizedDetector` scans for it faster
-        (``detect_sized``); other detectors ignore it.
+        ``fit_kwargs`` (``method=``, ``lambda_t=``, ...) override them.
 
     Returns
     -------
     ImageFit
-        ``faces`` is empty when the detector found no face (not an error here; the command
-        line reports it).
+        ``faces`` is empty when the detector found no face (not an error here).
 
     Raises
     ------
@@ -307,29 +250,26 @@ def fit_image(
     t0 = time.perf_counter()
     model = model if model is not None else load_model()
     opts = _fit_options(options, fit_kwargs)
-    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
+    search = search if search is not None else FaceSearch()
+    start = start if start is not None else FrameStart()
+    fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
     timing: dict[str, float | None] = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
-    img, source, size = _image_and_size(image, image_size, landmarks is not None, max_pixels)
+    img, source, size = _image_and_size(image, image_size, landmarks is not None, search.max_pixels)
     timing["read"] = time.perf_counter() - t0
-
-    # per face: landmarks, their scheme, box (x0, y0, x1, y1), confidence, source, stage timing
-    found: list[tuple[np.ndarray, LandmarkScheme, tuple[float, float, float, float], float | None, str, dict]]
     n_detected: int | None = None  # None: no detection ran
     if landmarks is not None:
         lm, sch, timing["landmarks"] = _given_landmarks(landmarks, scheme, model)
         found = [(lm, sch, _landmarks_box(lm), None, "landmarks",
                   {"detection": None, "landmarks": timing["landmarks"]})]
     else:
-        found, n_detected = _detected_faces(img, detector, model, timing, min_score, all_faces, face_size)
-    faces = []
-    fit_total = 0.0  # timing["fit"]
+        found, n_detected = _detected_faces(img, detector, model, timing, search, start.face_size)
+    faces, fit_total = [], 0.0
     for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
         t = time.perf_counter()
         res = fitters.fit_landmarks(lm, scheme=sch, options=opts, image_size=size,
-                                    initial=initial if k == 0 else None, fixed_shape=fixed_shape)
+                                    initial=start.initial if k == 0 else None, fixed_shape=start.fixed_shape)
         t_fit = time.perf_counter() - t
         fit_total += t_fit
-        timing["fit"] = fit_total
         faces.append(FaceFit(res, lm, sch.name, _float_box(box), conf, {**t_stage, "fit": t_fit}, src))
-    timing["total"] = time.perf_counter() - t0
+    timing["fit"], timing["total"] = fit_total, time.perf_counter() - t0
     return ImageFit(source, img, size, tuple(faces), n_detected, timing)

@@ -1,6 +1,6 @@
-"""Tracking a video: :func:`track_video` fits every frame (:mod:`candidefit.photo.warmstart`),
-writes the per-frame table, the overlay video and ``NAME_track.json`` as one output set.
-"""
+"""Tracking a video: :func:`track_video` fits every frame (:mod:`candidefit.photo.warmstart`) and
+writes the per-frame table, the overlay video and ``NAME_track.json`` as one output set
+(docs/tracking.md)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows,
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.photo.outputs import _owned_by, _write_bytes, check_output_dir, output_name
-from candidefit.photo.pipeline import FaceFit, ImageFit, _fit_options
+from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, _fit_options
 from candidefit.photo.rows import frame_row, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
@@ -36,10 +36,50 @@ from candidefit.photo.warmstart import (
 )
 from candidefit.util.jsonable import to_jsonable
 
-__all__ = ["TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
+__all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
 
 #: Frames whose shape parameters are pooled (median) before the shape is fixed in tracking.
 SHAPE_SETTLE_FRAMES = 10
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """How :func:`track_video` tracks and what it writes.
+
+    ``settle_frames``: frames with a face whose median shape is then fixed (``share_shape``);
+    ``warm_start``: start each fit from the previous frame's; ``smooth``: α in (0, 1] of the
+    :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face detection
+    to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``: ``'long'`` or
+    ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
+    ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the
+    video's stem); ``manifest``: keys written into ``NAME_track.json``.
+
+    >>> TrackOptions(settle_frames=2).warm_start
+    True
+    """
+
+    settle_frames: int = SHAPE_SETTLE_FRAMES
+    share_shape: bool = True
+    warm_start: bool = True
+    smooth: float | None = None
+    detect_every: int = DETECT_EVERY_DEFAULT
+    min_score: float | None = None
+    max_frames: int | None = None
+    write_video: bool = True
+    columns: str = "long"
+    openface: bool = False
+    gltf: bool = False
+    name: str | None = None
+    manifest: dict[str, Any] | None = None
+
+    def checked(self) -> TrackOptions:
+        """These options; InputError naming a bad ``settle_frames`` or ``columns``."""
+        if self.settle_frames < 1:
+            raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
+        if self.columns not in TABLE_NAMINGS:
+            raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {self.columns!r}",
+                             param="columns")
+        return self
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,146 +212,71 @@ def track_video(
     *,
     model: CandideModel | None = None,
     options: FitOptions | None = None,
-    settle_frames: int = SHAPE_SETTLE_FRAMES,
-    share_shape: bool = True,
-    warm_start: bool = True,
-    smooth: float | None = None,
-    write_video: bool = True,
+    track: TrackOptions | None = None,
     progress: Callable[[int, int | None], None] | None = None,
-    max_frames: int | None = None,
-    name: str | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
-    min_score: float | None = None,
-    detect_every: int = DETECT_EVERY_DEFAULT,
     frames=None,
-    columns: str = "long",
-    openface: bool = False,
-    gltf: bool = False,
-    manifest: dict[str, Any] | None = None,
     **fit_kwargs,
 ) -> TrackResult:
-    """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
+    """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
+    and ``NAME_track.json`` as one set (docs/tracking.md).
 
-    Each frame: the chosen face (:func:`fit_image`) is fitted, starting from the previous
-    frame's parameters when that frame had a face (``warm_start``; :func:`warm_start_point`:
-    the camera is re-estimated every frame and the parameters leak towards the neutral face).
-    The warm-started fit is kept only if the :class:`WarmStartGuard` accepts it; otherwise the
-    frame is refitted cold, ``warm_start`` is false in its row, and the frame is counted in
-    ``warm_start_rejected`` and a warning. Once ``settle_frames`` frames
-    have a face, the shape parameters are fixed to the median of their shapes and later frames
-    are fitted with that shape (the first frames keep their own; ``shape_fixed`` marks the rows).
-    ``smooth`` (α of :class:`ExponentialSmoother`) smooths the action parameters causally in
-    the table and the overlay (``e_flip`` and the error are those of the unsmoothed fit).
-    Frames without a face get a row with ``face_found`` false, and the plain frame in the video.
-    The face detector scans a frame only when :class:`RedetectionPolicy` says so (every
-    ``detect_every`` frames, and at once when the face is lost); in between, the landmarks are
-    placed in the box from the previous frame's (``detected`` 0 in the row).
+    Each frame is fitted from the previous frame's result when the :class:`WarmStartGuard`
+    accepts it (else cold), detected when the :class:`RedetectionPolicy` says so (else its
+    landmarks are placed in the previous face's box), with the shape fixed once ``track``'s
+    ``settle_frames`` frames had a face.
 
     Parameters
     ----------
-    video : str or Path
-    detector : LandmarkDetector
-    out_dir : str or Path
     model, options, **fit_kwargs
         As for :func:`fit_image`.
-    settle_frames : int
-        Frames pooled before the shape is fixed.
-    share_shape : bool
-        Fix the shape after ``settle_frames`` (else every frame estimates its own).
-    warm_start : bool
-        Start each fit from the previous frame's result (False: every frame is fitted cold,
-        ``--no-warm-start``).
-    smooth : float, optional
-        Exponential smoothing factor in (0, 1] for the action parameters.
-    write_video : bool
+    track : TrackOptions, optional
     progress : callable, optional
-        Called as ``progress(done, total)``: once with ``done`` 0 before the first frame, then
-        after every frame with the frames done so far; ``total`` is the frames expected (the
-        container's count, capped by ``max_frames``; None if unknown). Drawing a bar is the
-        caller's business (the command line draws one with rich).
-    max_frames : int, optional
-        Stop after this many frames.
+        ``progress(done, total)``: with 0 before the first frame, then after every frame
+        (``total``: the frames expected, None if unknown).
     on_frame : callable, optional
-        Called as ``on_frame(index, face)`` after every frame (``face`` None without a face).
-    min_score : float, optional
-        Lowest detector score of a face (:func:`fit_image`).
-    name : str, optional
-        Output name (default the video's stem, see :func:`output_name`).
-    detect_every : int
-        Frames from one face detection to the next while the face is tracked
-        (:data:`DETECT_EVERY_DEFAULT`; 1: every frame is detected). A detector without
-        ``landmarks_in`` (:class:`candidefit.photo.detect.BoxLandmarker`) detects every frame.
+        ``on_frame(index, face)`` after every frame (``face`` None without a face).
     frames : iterable of (int, float, ndarray), optional
-        Frames already opened (a camera or stream: :func:`candidefit.photo.live.open_source`),
-        with ``fps``, ``frame_count`` and ``close()``; ``video`` then only names the run.
-    columns : str
-        Column names of the table files: ``'long'`` (default, ``yaw_deg``,
-        ``animation:AUV11 Jaw drop (AU26/27)``) or ``'short'`` (``yaw_deg``, ``SU0``, ``AUV11``,
-        :func:`candidefit.io.tables.short_column_names`); :attr:`TrackResult.rows` keep the long
-        names either way.
-    openface : bool
-        Also write ``NAME_track.openface.csv``, the OpenFace-style view
-        (:func:`candidefit.io.tables.openface_row`).
-    gltf : bool
-        Also write ``NAME_track.glb``, the units as morph targets with one keyframe per frame
-        (:meth:`TrackResult.gltf_bytes`; skipped with a warning when no frame has a face or the
-        time stamps do not increase).
-    manifest : dict, optional
-        Keys written into ``NAME_track.json`` after ``video`` (the command line's ``detector``
-        and ``scheme``).
+        Frames already opened (:func:`candidefit.photo.live.open_source`); ``video`` then only
+        names the run.
 
     Returns
     -------
     TrackResult
-        The files are one set committed together (:class:`candidefit.io.fileset.FileSet`), the
-        manifest ``NAME_track.json`` last; the overlay video is read back and its frames
-        counted before it replaces anything. Interrupted (KeyboardInterrupt: SIGINT, or
-        SIGTERM inside :func:`candidefit.util.signals.signals_raise`) after some frames: the
-        table of the frames done is committed as the separate set ``NAME_track.partial.json``
-        / ``NAME_track.partial.csv`` (``complete`` false, no video; an earlier complete set
-        stays) and returned with ``complete`` False; the caller decides whether to stop.
+        Interrupted (KeyboardInterrupt, or SIGTERM inside
+        :func:`candidefit.util.signals.signals_raise`): the frames done as the separate set
+        ``NAME_track.partial.json`` (no video), ``complete`` False.
 
     Raises
     ------
     InputError
-        Missing, corrupt or empty video (before anything is written), bad options, an output
-        folder that cannot be written, an overlay video that reads back short (nothing of the
-        set is then written and an earlier set stays).
+        Missing, corrupt or empty video, bad options, an output folder that cannot be written,
+        an overlay video that reads back short (nothing of the set is then written).
     """
     from candidefit.photo.imaging import iter_video_frames
 
     model = model if model is not None else load_model()
     opts = _fit_options(options, fit_kwargs)
-    _check_track_settings(settle_frames, progress, columns)
-    exports = _TrackExports(model, columns, bool(openface), bool(gltf))
-    smoother = ExponentialSmoother(smooth) if smooth is not None else None
-    policy = _redetection_policy(detector, detect_every)
+    track = (track if track is not None else TrackOptions()).checked()
+    if progress is not None and not callable(progress):
+        raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
+                         param="progress")
+    exports = _TrackExports(model, track.columns, bool(track.openface), bool(track.gltf))
+    policy = _redetection_policy(detector, track.detect_every)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
-        fps, total = frames.fps, frames.frame_count
+        fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
-        stem = name if name is not None else output_name(video.stem)[0]
-        loop = _FrameLoop(detector, model, opts, policy, smoother, warm_start=warm_start,
-                          settle_frames=settle_frames if share_shape else None, min_score=min_score)
-        out = _TrackWriter(video, out_dir, stem, fps, write_video, exports, manifest)
+        stem = track.name if track.name is not None else output_name(video.stem)[0]
+        loop = _FrameLoop(detector, model, opts, policy, track)
+        out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
         expected = total if max_frames is None else min(total or max_frames, max_frames)
         interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts}
         return out.commit(loop, wlist, interrupted, extra)
-
-
-def _check_track_settings(settle_frames: int, progress, columns: str) -> None:
-    """Refuse :func:`track_video`'s bad ``settle_frames``, ``progress`` and ``columns``."""
-    if settle_frames < 1:
-        raise InputError(f"settle_frames must be at least 1, got {settle_frames}", param="settle_frames")
-    if progress is not None and not callable(progress):
-        raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
-                         param="progress")
-    if columns not in TABLE_NAMINGS:
-        raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {columns!r}", param="columns")
 
 
 def _redetection_policy(detector, detect_every: int) -> RedetectionPolicy:
@@ -358,16 +323,15 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
 
 class _FrameLoop:
     """What :func:`track_video` carries from frame to frame: the previous result (the warm
-    start), the guard, the shapes pooled until the shape is fixed (``settle_frames``; None: never
-    fixed), the smoother, the rows, the frames whose warm start was rejected or that were
-    detected ahead of the schedule, and the seconds per stage."""
+    start), the guard, the shapes pooled until the shape is fixed, the smoother, the rows, the
+    frames rejected or re-detected, and the seconds per stage."""
 
     def __init__(self, detector, model: CandideModel, options: FitOptions, policy: RedetectionPolicy,
-                 smoother: ExponentialSmoother | None, *, warm_start: bool, settle_frames: int | None,
-                 min_score: float | None) -> None:
+                 track: TrackOptions) -> None:
         self.detector, self.model, self.options, self.policy = detector, model, options, policy
-        self.smoother, self.warm_start, self.settle_frames, self.min_score = (smoother, warm_start, settle_frames,
-                                                                              min_score)
+        self.smoother = ExponentialSmoother(track.smooth) if track.smooth is not None else None
+        self.warm_start, self.min_score = track.warm_start, track.min_score
+        self.settle_frames = track.settle_frames if track.share_shape else None
         self.rows: list[dict] = []
         self.shapes: list[np.ndarray] = []
         self.fixed_shape: np.ndarray | None = None
@@ -410,18 +374,16 @@ class _FrameLoop:
         self.stages["total"] = time.perf_counter() - self.t_start
 
     def _fit(self, index: int, frame: np.ndarray) -> tuple[ImageFit, bool, str | None, bool]:
-        """One frame: tracked in the policy's box, or detected (also when the tracked fit is
-        lost, which is appended to ``redetected``); the stage seconds are added to ``stages``
-        and the policy records the frame; a detection ahead of the schedule is appended to
-        ``redetected`` with its reason. Returns :func:`fit_tracked_frame`'s three values and
-        whether the frame was detected."""
+        """One frame, tracked in the policy's box or detected (also when the tracked face is lost);
+        :func:`fit_tracked_frame`'s three values and whether the frame was detected."""
         policy, previous = self.policy, self.previous if self.warm_start else None
         box, lost = policy.tracking_box(index, frame)
         if lost is not None:
             self.redetected.append((index, lost))
         if box is not None:
+            start = FrameStart(fixed_shape=self.fixed_shape, fitters=self.fitters)
             fit, warm, reason = fit_tracked_frame(frame, self.detector, self.model, self.options, previous,
-                                                  self.guard, self.fixed_shape, fitters=self.fitters, box=box)
+                                                  self.guard, start, box=box)
             _add_timing(self.stages, fit.timing)
             lost = policy.lost(fit.faces[0] if fit.faces else None, reason)
             if lost is None:  # the table's box: this frame's face, not the box the landmarks were placed in
@@ -429,9 +391,9 @@ class _FrameLoop:
                 policy.record(index, frame, face, detected=False)
                 return replace(fit, faces=(face,)), warm, reason, False
             self.redetected.append((index, lost))
+        start = FrameStart(fixed_shape=self.fixed_shape, fitters=self.fitters, face_size=policy.face_size)
         fit, warm, reason = fit_tracked_frame(frame, self.detector, self.model, self.options, previous, self.guard,
-                                              self.fixed_shape, min_score=self.min_score, fitters=self.fitters,
-                                              face_size=policy.face_size)
+                                              start, min_score=self.min_score)
         _add_timing(self.stages, fit.timing)
         policy.record(index, frame, fit.faces[0] if fit.faces else None, detected=True)
         return fit, warm, reason, True

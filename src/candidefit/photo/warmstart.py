@@ -18,7 +18,15 @@ from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.photo.pipeline import FaceFit, ImageFit, _float_box, _landmarks_box, fit_image
+from candidefit.photo.pipeline import (
+    FaceFit,
+    FaceSearch,
+    FrameStart,
+    ImageFit,
+    _float_box,
+    _landmarks_box,
+    fit_image,
+)
 
 __all__ = [
     "ExponentialSmoother",
@@ -400,53 +408,38 @@ def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
 
 
 def _fit_in_box(frame, detector, box: Sequence[float], model: CandideModel, options: FitOptions,
-                start: WarmStart | None, fixed_shape: np.ndarray | None, fitters: Fitters) -> ImageFit:
+                start: FrameStart) -> ImageFit:
     """Fit the face whose box is known: landmarks by ``detector.landmarks_in``, no detection."""
     t0 = time.perf_counter()
     det = detector.landmarks_in(frame, box)
-    t_lm = time.perf_counter() - t0
-    det_timing = getattr(detector, "last_timing", None) or {}
-    t_lm = det_timing.get("landmarks", t_lm)
+    t_lm = (getattr(detector, "last_timing", None) or {}).get("landmarks", time.perf_counter() - t0)
     fit = fit_image(frame, None, landmarks=det.landmarks, scheme=det.scheme, model=model, options=options,
-                    initial=start, fixed_shape=fixed_shape, fitters=fitters)
+                    start=start)
     face = replace(fit.faces[0], box=_float_box(det.box), confidence=None, source="tracker",
                    timing={**fit.faces[0].timing, "detection": None, "landmarks": t_lm})
     return replace(fit, faces=(face,), timing={**fit.timing, "detection": None, "landmarks": t_lm,
                                                "total": fit.timing["total"] + t_lm})
 
 
-def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
-                      previous: FitResult | None, guard: WarmStartGuard | None,
-                      fixed_shape: np.ndarray | None = None,
-                      leak: float = WARM_START_LEAK,
-                      min_score: float | None = None,
-                      fitters: Fitters | None = None,
-                      box: Sequence[float] | None = None,
-                      face_size: float | None = None) -> tuple[ImageFit, bool, str | None]:
+def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions, previous: FitResult | None,
+                      guard: WarmStartGuard | None, start: FrameStart | None = None, *,
+                      leak: float = WARM_START_LEAK, min_score: float | None = None,
+                      box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
 
     Parameters
     ----------
-    frame : ndarray
-        ``HxWx3`` BGR frame.
-    detector, model, options
-        As for :func:`fit_image`.
     previous : FitResult or None
         The previous frame's fit (None: fit cold).
     guard : WarmStartGuard or None
         Tests the warm-started fit (None: accept it untested).
-    fixed_shape : ndarray (14,), optional
-    leak : float
-        See :func:`warm_start_point`.
-    min_score, fitters : optional
-        As for :func:`fit_image`.
+    start : FrameStart, optional
+        The fixed shape, the expected face size and the Fitters (its ``initial`` is replaced by
+        :func:`warm_start_point` of ``previous`` with ``leak``).
     box : sequence of 4 float, optional
-        Track instead of detecting: the face is in this box ``(x0, y0, x1, y1)`` and only its
-        landmarks are placed, by ``detector.landmarks_in`` (a
-        :class:`candidefit.photo.detect.BoxLandmarker`); the face's ``box`` is this box, its
-        ``confidence`` None and its ``source`` ``'tracker'``.
-    face_size : float, optional
-        When detecting: the expected face width (:func:`fit_image`).
+        Track instead of detecting: only the landmarks are placed in this box
+        (``detector.landmarks_in``); the face's ``confidence`` is then None, its ``source``
+        ``'tracker'``.
 
     Returns
     -------
@@ -456,20 +449,18 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     rejected : str or None
         The guard's reason when a warm start was rejected (the frame was then fitted cold).
     """
-    start = warm_start_point(previous, leak) if previous is not None else None
-    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
+    start = start if start is not None else FrameStart()
+    fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
+    start = replace(start, initial=warm_start_point(previous, leak) if previous is not None else None,
+                    fitters=fitters)
     if box is None:
-        fit = fit_image(frame, detector, model=model, options=options, initial=start, fixed_shape=fixed_shape,
-                        min_score=min_score, fitters=fitters, face_size=face_size)
+        fit = fit_image(frame, detector, model=model, options=options, search=FaceSearch(min_score=min_score),
+                        start=start)
     else:
-        fit = _fit_in_box(frame, detector, box, model, options, start, fixed_shape, fitters)
-    if not fit.faces:
-        return fit, False, None
-    if start is None:
+        fit = _fit_in_box(frame, detector, box, model, options, start)
+    if not fit.faces or start.initial is None:
         return fit, False, None
     reason = guard.rejection(fit.faces[0]) if guard is not None else None
     if reason is None:
         return fit, True, None
-    return _refit_cold(fit, model, options, fixed_shape, fitters), False, reason
-
-
+    return _refit_cold(fit, model, options, start.fixed_shape, fitters), False, reason
