@@ -1,37 +1,6 @@
-"""Face and 68-point landmark detection in photos (dlib backend).
-
-A detector takes an ``HxWx3`` ``uint8`` BGR image (as :func:`cv2.imread` returns it) and
-returns a list of :class:`Detection`, each with a face box, 68 landmarks in the iBUG 300-W
-scheme (``'ibug68'``, 0-based pixel coordinates, x right, y down) and a confidence.
-
-The only backend is :class:`DlibDetector`: dlib's frontal HOG face detector (or, with
-``cnn=True``, its MMOD CNN detector) followed by dlib's 68-point shape predictor. The model
-files come from the ``face-recognition-models`` package; nothing is downloaded at run time.
-Install the optional dependencies with ``pip install 'candidefit[detect]'``.
-
-Default upsampling (``upsample=None``, "auto") for the HOG detector: the image is scanned at
-upsampling 0 and 1 and the detections are merged (non-maximum suppression). The two scans
-sample the scale pyramid at different scales, so their union finds faces (>= ~40 px) that a
-single scan misses -- e.g. the tilted face in the iBUG ``einstein.jpg`` is found at upsampling
-0 and 2 but not at 1. Only if nothing is found and the image is small (longer side <=
-:data:`AUTO_SMALL_IMAGE_SIDE`) is a third scan at upsampling 2 run (faces down to ~20 px).
-
-Detection scale (``detect_scale="auto"``, the default): dlib's HOG detector scans an image
-pyramid whose levels shrink by :data:`PYRAMID_STEP` (5/6); most of a scan's time is spent on the
-largest levels, where only the smallest faces are found. A large image is therefore scanned
-``m`` pyramid levels down (the image reduced by dlib's own ``pyramid_down(6)`` ``m`` times, the
-boxes mapped back to full resolution, the shape predictor run on the full image): the scan then
-sees exactly the full scan's own pyramid levels without its ``m`` smallest face sizes, so it
-finds the same faces with the same scores, the boxes within a pixel or two (rounded twice).
-``m`` keeps every face of at least :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side
-findable, or, given the size of the face looked for (:meth:`DlibDetector.detect_sized`, the
-tracker's re-detection), scans that face at :data:`SIZED_FACE_PX` px or more;
-:func:`pyramid_levels` is the rule. A downscaled scan that finds nothing is followed by the
-full-scale scan.
-
-Which detections are fitted is decided by :func:`select_faces`: the detector's score against
-:data:`MIN_SCORE_DEFAULT`, then size among the detections of comparable score
-(:data:`SCORE_MARGIN`); the measurements behind both are in docs/tracking.md.
+"""Face and 68-point landmark detection in photos by dlib (:class:`DlibDetector`; the
+``detect`` extra), and the choice of the faces to fit (:func:`select_faces`). How the
+upsampling and the detection scale are chosen: docs/research/detectors.md.
 """
 
 from __future__ import annotations
@@ -124,21 +93,9 @@ _CNN_FILE = "mmod_human_face_detector.dat"
 
 @dataclass(frozen=True, eq=False)
 class Detection:
-    """One detected face.
-
-    Parameters
-    ----------
-    box : tuple of 4 float
-        ``(x0, y0, x1, y1)`` face box in pixels (x0 < x1, y0 < y1).
-    landmarks : ndarray, shape (68, 2)
-        Landmark positions ``(x, y)`` in pixels, in the order of ``scheme``.
-    scheme : str
-        Landmark scheme name; ``'ibug68'`` (iBUG 300-W 68 points, 0-based indices 36 and 45
-        are the outer eye corners).
-    confidence : float
-        Detector score. For dlib's HOG detector this is the SVM margin (not a probability:
-        > 0 means detected at the default threshold, larger is more certain); for the CNN
-        detector the MMOD score.
+    """One detected face: the box ``(x0, y0, x1, y1)`` and the landmarks ``(x, y)`` in pixels, in
+    the order of ``scheme``, and the detector's score (dlib HOG: the SVM margin, > 0 detected at
+    the default threshold; CNN: the MMOD score).
     """
 
     box: tuple[float, float, float, float]
@@ -209,12 +166,11 @@ def landmarks_box(landmarks: np.ndarray) -> np.ndarray:
 
 
 def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """Intersection over union of every box in ``boxes_a`` (N, 4) with every box in ``boxes_b`` (M, 4).
+    """Intersection over union (N, M) of every box of ``boxes_a`` (N, 4) with every box of ``boxes_b``
+    (M, 4); 0 where a union is empty.
 
-    Returns
-    -------
-    ndarray, shape (N, M)
-        IoU in [0, 1]; 0 where a union is empty.
+    >>> box_iou([[0, 0, 2, 2]], [[1, 0, 3, 2], [5, 5, 6, 6]]).round(3).tolist()
+    [[0.333, 0.0]]
     """
     a = np.asarray(boxes_a, dtype=float).reshape(-1, 4)[:, None, :]
     b = np.asarray(boxes_b, dtype=float).reshape(-1, 4)[None, :, :]
@@ -236,28 +192,9 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
 
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
                  all_faces: bool = False, score_margin: float = SCORE_MARGIN) -> list[Detection]:
-    """The faces to fit, by the detector's evidence (score) and size.
-
-    Detections scoring below ``min_score`` are dropped. Of the rest, the default pick is the
-    largest box among those scoring at least ``best score − score_margin``: size decides
-    between faces of similar evidence, the score overrules size when a larger box has much
-    weaker evidence (a face-like emblem beside a face).
-
-    Parameters
-    ----------
-    detections : sequence of Detection
-    min_score : float
-        Lowest detector score accepted (:data:`MIN_SCORE_DEFAULT`).
-    all_faces : bool
-        Return every detection at or above ``min_score`` (the pick first, then largest first);
-        default only the pick.
-    score_margin : float
-        :data:`SCORE_MARGIN`.
-
-    Returns
-    -------
-    list of Detection
-        Empty if no detection reaches ``min_score``.
+    """The faces to fit: detections scoring below ``min_score`` are dropped; the pick is the largest
+    box among those scoring at least ``best − score_margin`` (size decides between faces of similar
+    evidence); ``all_faces``: every kept detection, the pick first, then largest first.
     """
     if not math.isfinite(min_score):
         raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
@@ -272,19 +209,8 @@ def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_D
 def select_by_overlap(
     detections: Sequence[Detection], reference_landmarks: np.ndarray, min_iou: float = 0.0
 ) -> Detection | None:
-    """The detection whose box best overlaps the bounding box of ``reference_landmarks``.
-
-    Parameters
-    ----------
-    detections : sequence of Detection
-    reference_landmarks : ndarray, shape (N, 2)
-        Points (e.g. an annotation) whose bounding box marks the wanted face; NaN rows are ignored.
-    min_iou : float
-        The best intersection over union must exceed this, else None is returned.
-
-    Returns
-    -------
-    Detection or None
+    """The detection whose box best overlaps (IoU above ``min_iou``) the bounding box of
+    ``reference_landmarks`` (NaN rows ignored), or None.
     """
     if not detections:
         return None
@@ -312,10 +238,8 @@ def _nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndar
 
 
 def _model_file(name: str) -> Path:
-    """Path of a model file shipped by the ``face-recognition-models`` package.
-
-    The package's own ``*_location()`` helpers import ``pkg_resources``, which recent
-    setuptools (>= 81) no longer ships, so the file is located from the package's folder.
+    """Path of a model file of ``face-recognition-models`` (located from the package's folder: its
+    own helpers import ``pkg_resources``, which setuptools >= 81 no longer ships).
     """
     try:
         spec = importlib.util.find_spec("face_recognition_models")
@@ -382,25 +306,12 @@ class SizedDetector(Protocol):
 def pyramid_levels(image_side: int, face_size: float | None = None,
                    min_face_fraction: float = AUTO_MIN_FACE_FRACTION, sized_face_px: float = SIZED_FACE_PX,
                    min_face_px: float = HOG_MIN_FACE_PX) -> int:
-    """The levels ``m`` of dlib's pyramid a scan skips: the scan's scale is ``PYRAMID_STEP**m``.
+    """The levels ``m`` of dlib's pyramid a scan skips (scale ``PYRAMID_STEP**m``): the most that keep
+    every face of ``min_face_fraction`` of the image's longer side findable, or with ``face_size``
+    that face at least ``sized_face_px`` wide; never negative.
 
-    Without ``face_size``: the largest ``m`` with ``min_face_px / PYRAMID_STEP**m <=
-    min_face_fraction · image_side`` (every face of at least that fraction of the image's longer
-    side stays findable). With ``face_size``: the largest ``m`` with ``face_size ·
-    PYRAMID_STEP**m >= sized_face_px``. Never negative.
-
-    Parameters
-    ----------
-    image_side : int
-        The image's longer side, pixels.
-    face_size : float, optional
-        Width of the face looked for, pixels.
-    min_face_fraction, sized_face_px, min_face_px : float
-        :data:`AUTO_MIN_FACE_FRACTION`, :data:`SIZED_FACE_PX`, :data:`HOG_MIN_FACE_PX`.
-
-    Returns
-    -------
-    int
+    >>> pyramid_levels(640), pyramid_levels(2000)
+    (0, 4)
     """
     ratio = float(face_size) / sized_face_px if face_size is not None else \
         min_face_fraction * float(image_side) / min_face_px
@@ -411,19 +322,8 @@ def pyramid_levels(image_side: int, face_size: float | None = None,
 
 def dlib_settings(upsample: int | Sequence[int] | None = None,
                   detect_scale: str | float = "auto") -> tuple[tuple[int, ...] | None, str | float]:
-    """The checked ``upsample`` and ``detect_scale`` of :class:`DlibDetector` (no dlib needed:
-    a command checks them also when it detects nothing, e.g. ``fit --landmarks``).
-
-    Returns
-    -------
-    (tuple of int or None, 'auto' or float)
-        The upsampling levels (None: auto) and the scan's scale.
-
-    Raises
-    ------
-    InputError
-        ``upsample`` not integers from 0 to 4, ``detect_scale`` neither 'auto' nor a number in
-        (0, 1] (``param`` names which).
+    """The checked ``upsample`` levels (None: auto) and ``detect_scale`` of :class:`DlibDetector`,
+    without dlib; InputError naming the ``param`` otherwise.
     """
     levels: tuple[Any, ...] | None = None
     if upsample is not None:
@@ -447,34 +347,14 @@ def dlib_settings(upsample: int | Sequence[int] | None = None,
 
 
 class DlibDetector:
-    """Faces by dlib's HOG (or CNN) detector, 68 iBUG landmarks by dlib's shape predictor.
+    """Faces by dlib's HOG (or, ``cnn``, MMOD CNN: more rotated faces, ~20x slower) detector, 68 iBUG
+    landmarks by its shape predictor.
 
-    Parameters
-    ----------
-    upsample : int, sequence of int or None
-        How many times dlib doubles the image before scanning (each doubling finds faces half
-        as small and costs ~4x the time). An int runs one scan at that level; a sequence runs
-        one scan per level and merges the results. None ("auto", the default): HOG scans at
-        levels 0 and 1 merged, plus 2 if nothing was found and the image's longer side is at
-        most :data:`AUTO_SMALL_IMAGE_SIDE` px; CNN scans at 0, plus 1 if nothing was found and
-        the longer side is at most 640 px.
-    cnn : bool
-        Use dlib's MMOD CNN face detector instead of HOG: finds more rotated/profile faces but
-        is ~20x slower on a CPU (about 7 s for a 1-megapixel image at upsampling 0).
-    adjust_threshold : float
-        Added to the HOG detector's threshold (negative finds more faces and more false ones).
-        With ``cnn=True`` only detections scoring above it are kept.
-    detect_scale : {"auto"} or float
-        Scale of the image the face scan sees (the landmarks are always placed at full
-        resolution). A number in (0, 1] is rounded to the nearest power of
-        :data:`PYRAMID_STEP` (5/6; 0.5 scans at 0.482). ``"auto"`` (default): from the image
-        size (:func:`pyramid_levels`) for the HOG detector at the default upsampling, full scale
-        with ``cnn`` or an explicit ``upsample``. If a downscaled scan finds no face, the full-scale
-        scan is run.
-
-    Notes
-    -----
-    Loading the models takes about a second; build one detector and reuse it.
+    ``upsample``: how many times the image is doubled before the scan (a sequence: one scan per
+    level, merged; None: auto, docs/research/detectors.md); ``adjust_threshold``: added to the HOG
+    threshold (with ``cnn``, the lowest score kept); ``detect_scale``: the scale the face scan sees,
+    ``'auto'`` or a number in (0, 1] rounded to a power of :data:`PYRAMID_STEP`. Loading the models
+    takes about a second: build one detector and reuse it.
     """
 
     def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0,
@@ -536,15 +416,9 @@ class DlibDetector:
         return pyramid_levels(max(shape[:2]), face_size)
 
     def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Scans at upsampling ``levels`` of ``rgb``, skipping the ``skipped`` largest levels of
-        each scan's pyramid, the boxes in ``rgb``'s pixels.
-
-        A scan at upsampling ``u`` scans the pyramid of ``rgb`` doubled ``u`` times (dlib's
-        ``pyramid_up``: a bilinear resize to ``pyramid_down(2).rect_up`` of the image); skipping
-        ``m`` levels, the image is reduced by ``pyramid_down(6)`` ``m`` times first (dlib builds
-        its pyramid the same way) and scanned at upsampling 0, so the scan sees exactly the full
-        scan's levels from ``m`` on; its boxes are mapped back by ``rect_up`` (``m`` levels) and
-        ``pyramid_down(2).rect_down`` (``u`` times), as dlib maps its own.
+        """Scans at upsampling ``levels`` of ``rgb`` that skip the ``skipped`` largest levels of each
+        scan's pyramid, the boxes mapped back to ``rgb``'s pixels as dlib maps its own
+        (docs/research/detectors.md).
         """
         if skipped == 0:
             return [self._scan(rgb, lv) for lv in levels]
@@ -569,35 +443,14 @@ class DlibDetector:
         return scans
 
     def detect(self, image: np.ndarray) -> list[Detection]:
-        """Detect faces and their 68 landmarks.
-
-        Parameters
-        ----------
-        image : ndarray
-            ``HxWx3`` ``uint8`` BGR image as read by OpenCV (grey ``HxW`` and BGRA accepted).
-
-        Returns
-        -------
-        list of Detection
-            Largest box first; empty if no face was found.
+        """Detect faces and their 68 landmarks in an ``HxWx3`` BGR image (grey and BGRA accepted),
+        largest box first.
         """
         return self._detect(image, None)
 
     def detect_sized(self, image: np.ndarray, face_size: float) -> list[Detection]:
-        """:meth:`detect` for a face about ``face_size`` px wide: with ``detect_scale="auto"``
-        the scan is as far down the pyramid as keeps that face :data:`SIZED_FACE_PX` px or more
-        wide (larger faces are found too; if none is found, the full-scale scan is run).
-
-        Parameters
-        ----------
-        image : ndarray
-            As for :meth:`detect`.
-        face_size : float
-            Expected face box width, pixels (e.g. the previous video frame's).
-
-        Returns
-        -------
-        list of Detection
+        """:meth:`detect` for a face about ``face_size`` px wide: the scan goes as far down the pyramid as
+        keeps it :data:`SIZED_FACE_PX` px wide (none found: the full-scale scan).
         """
         if not (isinstance(face_size, (int, float, np.number)) and math.isfinite(face_size) and face_size > 0):
             raise InputError(f"face_size must be a positive number of pixels, got {face_size!r}", param="face_size")
@@ -633,23 +486,9 @@ class DlibDetector:
         return dets
 
     def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
-        """The 68 landmarks of the face in ``box``, by the shape predictor alone (no face scan).
-
-        The box should be placed as the detector places its boxes (the tracker derives it from
-        the previous frame's landmarks and the last detection's box); the predictor puts a face
-        into any box, so whether there is one is the caller's to check.
-
-        Parameters
-        ----------
-        image : ndarray
-            ``HxWx3`` ``uint8`` BGR image (grey ``HxW`` and BGRA accepted).
-        box : sequence of 4 float
-            ``(x0, y0, x1, y1)`` in pixels.
-
-        Returns
-        -------
-        Detection
-            ``box`` as given, ``confidence`` NaN (no detector score).
+        """The 68 landmarks of the face in ``box`` ``(x0, y0, x1, y1)`` by the shape predictor alone (no
+        scan; ``confidence`` NaN): it puts a face into any box, so whether there is one is the caller's
+        to check.
         """
         t0 = time.perf_counter()
         b = np.asarray(box, dtype=float).reshape(-1)

@@ -1,9 +1,5 @@
-"""The face detectors by name (``--detector``): the registry :data:`_DETECTORS`, each entry a
-factory and the landmark scheme of its detections, and the check of a detector's settings
-without building it.
-
-To add a detector: write its factory and settings check here and register both in
-:data:`_DETECTORS` and :data:`_SETTINGS`.
+"""The face detectors by name (``--detector``): to add one, write its factory and settings check
+here and register them in :data:`_DETECTORS` and :data:`_SETTINGS`.
 """
 
 from __future__ import annotations
@@ -65,30 +61,18 @@ def _detector_entry(name: str) -> tuple[Callable[[bool, int | None, bool, str | 
 
 
 def detector_scheme(name: str) -> str:
-    """The landmark scheme of the detections of detector ``name`` (``'ibug68'``, ``'mediapipe478'``).
+    """The landmark scheme of detector ``name``'s detections.
 
-    Parameters
-    ----------
-    name : str
-        One of :data:`DETECTOR_NAMES`.
-
-    Returns
-    -------
-    str
+    >>> detector_scheme("mediapipe")
+    'mediapipe478'
     """
     return _detector_entry(name)[1]
 
 
 def check_detector_settings(name: str = "dlib", upsample: int | None = None, cnn: bool = False,
                             detect_scale: str | float = "auto") -> None:
-    """Refuse what :func:`make_detector` would refuse, without building the detector (no
-    package or model loaded): for a command that is given the detection options but detects
-    nothing (``fit --landmarks``).
-
-    Raises
-    ------
-    InputError
-        Unknown name, or a setting :func:`make_detector` refuses (``param`` names it).
+    """Refuse (InputError naming the ``param``) what :func:`make_detector` would, without building the
+    detector: for a command given detection options that detects nothing.
     """
     _detector_entry(name)
     _SETTINGS[str(name).strip().lower()](upsample, cnn, detect_scale)
@@ -96,27 +80,8 @@ def check_detector_settings(name: str = "dlib", upsample: int | None = None, cnn
 
 def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int | None = None, cnn: bool = False,
                   detect_scale: str | float = "auto"):
-    """A face and landmark detector by name.
-
-    Parameters
-    ----------
-    name : str
-        ``'dlib'`` (:class:`~candidefit.photo.detect.DlibDetector`, 68 iBUG points) or
-        ``'mediapipe'`` (:class:`~candidefit.photo.mediapipe.MediaPipeDetector`, 478 Face Mesh points).
-    tracking : bool
-        For a video: the MediaPipe detector follows the face from frame to frame (dlib: no effect).
-    upsample, cnn, detect_scale
-        dlib's settings (:class:`~candidefit.photo.detect.DlibDetector`); refused for mediapipe
-        (``detect_scale`` other than ``'auto'``).
-
-    Returns
-    -------
-    LandmarkDetector
-
-    Raises
-    ------
-    InputError
-        Unknown name, dlib settings for mediapipe, or the detector's packages not installed
-        (the message names the extra to install).
+    """A face and landmark detector by name: ``'dlib'`` (68 iBUG points; ``upsample``, ``cnn``,
+    ``detect_scale``) or ``'mediapipe'`` (478 points; ``tracking`` follows the face through a
+    video). InputError for an unknown name, dlib settings for mediapipe, or packages not installed.
     """
     return _detector_entry(name)[0](tracking, upsample, cnn, detect_scale)

@@ -1,8 +1,5 @@
-"""Image and video input/output and fit overlays (OpenCV).
-
-Images are ``HxWx3`` ``uint8`` arrays in OpenCV's BGR channel order. Every problem with a
-file the user named is raised as :class:`candidefit.errors.InputError` naming that file, and
-every file is written atomically (a temporary file beside the target renamed on success).
+"""Image and video input/output and fit overlays (OpenCV): images are ``HxWx3`` uint8 BGR; a bad
+file raises InputError naming it; every file is written atomically.
 """
 
 from __future__ import annotations
@@ -116,12 +113,8 @@ _JPEG_MARKER = re.compile(rb"\xff[^\x00\xd0-\xd7]")  # a marker inside entropy-c
 
 
 def _jpeg_is_complete(data: bytes) -> bool:
-    """True if the JPEG byte stream ``data`` reaches its end-of-image marker.
-
-    OpenCV decodes a truncated JPEG without error (it only prints "Premature end of JPEG
-    file" and fills the missing rows with grey), so the marker structure is walked here:
-    segments are skipped by their lengths (which also skips EXIF thumbnails) and after each
-    start-of-scan the entropy-coded data is skipped to the next marker.
+    """True if the JPEG byte stream ``data`` reaches its end-of-image marker (OpenCV decodes a
+    truncated JPEG without error): the segments are walked by their lengths.
     """
     i, n = 2, len(data)
     while i + 1 < n:
@@ -154,9 +147,9 @@ _MIN_MAX_BYTES = 64 * 2**20
 
 @contextmanager
 def c_stderr_silenced() -> Iterator[None]:
-    """Send what C libraries print on file descriptor 2 (``libpng error: ...``, OpenCV's and
-    FFmpeg's messages) to ``/dev/null`` while inside, so that a bad input shows only our one
-    error line. Python's own ``sys.stderr`` is flushed first."""
+    """Send what C libraries print on file descriptor 2 to ``/dev/null`` while inside (a bad input
+    shows only our one error line).
+    """
     import sys
 
     try:
@@ -178,10 +171,8 @@ def c_stderr_silenced() -> Iterator[None]:
 
 
 def image_header_size(data: bytes) -> tuple[float, int] | None:
-    """``(width, height)`` of an encoded image from its header alone (Pillow), before decoding.
-
-    Returns None when Pillow is missing or does not know the format (OpenCV may still
-    decode it). An image too large even for Pillow's bomb check counts as ``(inf, 1)``.
+    """``(width, height)`` of an encoded image from its header (Pillow), before decoding; None when
+    Pillow is missing or does not know the format; ``(inf, 1)`` beyond Pillow's bomb check.
     """
     try:
         from PIL import Image
@@ -209,30 +200,12 @@ def _check_pixels(size: tuple, max_pixels: int | None, path) -> None:
 
 
 def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
-    """Read a photo as an ``HxWx3`` ``uint8`` BGR array.
+    """Read a photo (any format OpenCV decodes) as an ``HxWx3`` uint8 BGR array; the bytes are read
+    by Python (any file name works; FIFOs and devices refused) and the C libraries silenced.
 
-    The bytes are read by Python (FIFOs and devices refused, the size bounded) and decoded
-    with ``cv2.imdecode``, so any file name works, and the C libraries' messages are
-    silenced (:func:`c_stderr_silenced`).
-
-    Parameters
-    ----------
-    path : str or Path
-        Any format OpenCV reads (JPEG, PNG, TIFF, BMP, WebP, ...).
-    max_pixels : int or None
-        Refuse images of more pixels, from the header before decoding where Pillow reads the
-        header (else after decoding); 0 or None: no limit. Also bounds the file size to 8
-        bytes per pixel (at least 64 MB).
-
-    Returns
-    -------
-    ndarray, shape (H, W, 3), uint8
-
-    Raises
-    ------
-    InputError
-        The file is missing, is a folder, FIFO or device, is too large, is not an image
-        OpenCV can decode, or is a truncated JPEG.
+    ``max_pixels``: refuse images of more pixels, from the header where Pillow reads it (0 or None:
+    no limit); it also bounds the file size to 8 bytes per pixel (at least 64 MB). InputError for a
+    missing, non-regular, too large, undecodable or truncated file.
     """
     cv2 = _cv2()
     max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
@@ -265,12 +238,8 @@ def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
 
 
 def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
-    """``image`` encoded in the format of the file suffix ``suffix`` (``'.png'``, ``'.jpg'``, ...).
-
-    Raises
-    ------
-    InputError
-        Unknown suffix (naming ``path``), or OpenCV cannot encode the image.
+    """``image`` encoded in the format of ``suffix`` (``'.png'``, ``'.jpg'``, ...); InputError for an
+    unknown suffix (naming ``path``) or a failed encoding.
     """
     cv2 = _cv2()
     image = _check_image(image)
@@ -286,25 +255,8 @@ def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None)
 
 
 def write_image(path: str | Path, image: np.ndarray) -> Path:
-    """Write ``image`` (``uint8`` BGR, BGRA or grey) atomically; the suffix picks the format.
-
-    Encoded in memory (``cv2.imencode``) and written by Python, so any file name works.
-
-    Parameters
-    ----------
-    path : str or Path
-        Target file (``.png``, ``.jpg``, ...); missing parent folders are created.
-    image : ndarray
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        Unknown image suffix, or the folder cannot be created or written into.
+    """Write ``image`` (uint8 BGR, BGRA or grey) to ``path`` atomically, the suffix picking the format
+    (missing folders are created); returns ``path``; InputError when it cannot.
     """
     path = Path(path)
     data = encode_image(image, path.suffix, path)
@@ -315,17 +267,11 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
 
 
 def mesh_edges(triangles: np.ndarray) -> np.ndarray:
-    """Unique undirected edges of a triangle mesh.
+    """The unique undirected edges (E, 2) of triangles (F, 3), each once as ``(i, j)`` with ``i < j``,
+    sorted.
 
-    Parameters
-    ----------
-    triangles : ndarray, shape (F, 3), int
-        Vertex indices of each triangle.
-
-    Returns
-    -------
-    ndarray, shape (E, 2), int
-        Each edge once as ``(i, j)`` with ``i < j``, sorted lexicographically.
+    >>> mesh_edges(np.array([[0, 1, 2], [2, 1, 3]])).tolist()
+    [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
     """
     tri = np.asarray(triangles)
     if tri.ndim != 2 or tri.shape[1] != 3 or not np.issubdtype(tri.dtype, np.integer):
@@ -376,28 +322,9 @@ def draw_overlay(
     projected_color: tuple[int, int, int] = PROJECTED_COLOR,
     residual_color: tuple[int, int, int] = RESIDUAL_COLOR,
 ) -> np.ndarray:
-    """Draw a fitted wireframe and landmarks on a copy of ``image``.
-
-    Parameters
-    ----------
-    image : ndarray, (H, W, 3) uint8 BGR (grey is converted to BGR)
-    mesh_points : ndarray, shape (N, 2)
-        Projected mesh vertices in pixels (x right, y down).
-    edges : ndarray, shape (E, 2), int
-        Vertex index pairs to join (see :func:`mesh_edges`); drawn in ``mesh_color``.
-    landmarks : ndarray, shape (M, 2), optional
-        Detected/annotated landmarks, drawn as dots in ``landmark_color``. NaN rows (missing
-        landmarks) are skipped.
-    projected_landmarks : ndarray, shape (M, 2), optional
-        Fitted positions of the same landmarks, drawn as crosses in ``projected_color``; when
-        both are given each landmark is joined to its fitted position in ``residual_color``.
-    thickness : int, optional
-        Line width in pixels; default :func:`line_thickness` of the image (scales with its size).
-
-    Returns
-    -------
-    ndarray
-        A new BGR image of the same height and width; ``image`` is not modified.
+    """A copy of ``image`` with the wireframe (``mesh_points`` (N, 2) joined by ``edges``), the
+    ``landmarks`` as dots (NaN rows skipped) and their fitted positions ``projected_landmarks`` as
+    crosses, each joined to its landmark; ``thickness`` default :func:`line_thickness`.
     """
     cv2 = _cv2()
     img = _check_image(image)
@@ -442,15 +369,8 @@ def draw_overlay(
 
 
 class VideoFrames:
-    """The frames of an opened video file, in order: iterate for ``(index, time_s, frame)``.
-
-    Attributes
-    ----------
-    path : Path
-    fps : float
-        The container's frame rate (25 when it declares none).
-    frame_count : int or None
-        The frame count the container declares (an estimate; None if it declares none).
+    """The frames of an opened video file: iterate for ``(index, time_s, frame)``; ``fps`` (25 when
+    undeclared) and ``frame_count`` (the container's estimate, or None).
     """
 
     def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack, start: int = 0):
@@ -475,35 +395,10 @@ class VideoFrames:
 
 
 def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
-    """Frames of a video file, in order (from frame ``start``).
-
-    The file is opened and its first frame decoded before this returns, so a missing, corrupt
-    or empty video raises here rather than on the first iteration. Anything but a regular
-    file (a FIFO, ``/dev/zero``) is refused before it is opened; a file name that is not
-    UTF-8 is passed to OpenCV through an ASCII link (:func:`candidefit.util.paths.opencv_path`).
-
-    Parameters
-    ----------
-    path : str or Path
-        Any video OpenCV's FFmpeg backend reads (mp4, avi, mov, mkv, ...).
-    start : int
-        The first frame (0-based): sought with OpenCV (``CAP_PROP_POS_FRAMES``: frame-exact for
-        constant-frame-rate files, the same frames, indices and times as reading from the start);
-        when the backend cannot seek there, the frames before it are skipped one by one.
-
-    Returns
-    -------
-    VideoFrames
-        An iterator of ``(index, time_s, frame)``: 0-based frame index, presentation time in
-        seconds, and the frame as ``HxWx3`` ``uint8`` BGR; also ``fps`` and ``frame_count``.
-        A warning is issued if decoding stops before the frame count the container declares
-        (a truncated file).
-
-    Raises
-    ------
-    InputError
-        Missing file, a folder or other non-regular file, a file OpenCV cannot open as a
-        video, or one with no decodable frame (at ``start`` or after it).
+    """The frames of a video file (any format OpenCV's FFmpeg reads) from frame ``start`` on, as
+    :class:`VideoFrames`; the first frame is decoded here, so a missing, non-regular, corrupt or
+    empty video raises InputError at once. Decoding that stops before the declared frame count
+    warns (a truncated file).
     """
     cv2 = _cv2()
     path = Path(path)
@@ -574,9 +469,9 @@ def count_video_frames(path: str | Path) -> int:
 
 
 class _H264Writer:
-    """H.264 video through PyAV (libx264, yuv420p, ``+faststart``: browsers play it as it loads).
-    ``write`` and ``release`` raise :class:`OSError` (or PyAV's error) when the file cannot be
-    written; FFmpeg prints nothing (PyAV keeps its log off)."""
+    """H.264 video through PyAV (libx264, yuv420p, ``+faststart``); ``write`` and ``release`` raise
+    when the file cannot be written.
+    """
 
     def __init__(self, name: str | Path, fps: float, size: tuple[int, int]):
         import av  # noqa: PLC0415
@@ -653,39 +548,13 @@ def _open_writer(name: str | Path, fourcc: str, fps: float, size: tuple[int, int
 
 
 class VideoOverlayWriter:
-    """Write frames to a video file, verified and (by default) atomically.
+    """Write frames to a video (the suffix picks the container) as a context manager, verified and by
+    default atomically.
 
-    Use as a context manager::
-
-        with VideoOverlayWriter("out.mp4", fps=25) as w:
-            for frame in frames:
-                w.write(frame)
-
-    Parameters
-    ----------
-    path : str or Path
-        Target video; the suffix picks the container (``.mp4``, ``.avi``, ...).
-    fps : float
-        Frame rate.
-    fourcc : str, optional
-        Four-character codec code; default from :data:`DEFAULT_FOURCC` (``avc1``, H.264 through
-        PyAV, for .mp4; ``MJPG`` for .avi); ``mp4v`` and the other OpenCV codecs when asked for.
-    atomic : bool
-        Write a temporary file beside ``path`` and rename it onto ``path`` once verified
-        (default). False: write ``path`` itself, for a caller that owns the temporary name
-        (a :class:`candidefit.io.fileset.FileSet`).
-    shown_as : str or Path, optional
-        The file the errors name (default ``path``): the output a temporary ``path`` becomes.
-
-    Notes
-    -----
-    The frame size is taken from the first frame; every later frame must have the same size
-    (an H.264 video of an odd width or height gets its last column or row repeated: yuv420p
-    has even sides). A write that fails (a full disk) raises :class:`InputError` naming
-    ``shown_as`` at once for H.264; OpenCV's writer reports no write error, so on a clean
-    close the file is read back and its frames counted (:func:`count_video_frames`): fewer
-    than written raises :class:`InputError` and nothing replaces ``path``. If the block
-    raises, or no frame was written, no file is left at ``path`` (when atomic).
+    ``fourcc``: default :data:`DEFAULT_FOURCC` (``avc1``, H.264 through PyAV, for .mp4); ``atomic``
+    False writes ``path`` itself (for a FileSet that owns the temporary name); ``shown_as``: the
+    file the errors name. Every frame must have the first frame's size. A failed write, or a file
+    that reads back fewer frames than written, raises InputError and replaces nothing.
     """
 
     def __init__(self, path: str | Path, fps: float, fourcc: str | None = None, atomic: bool = True,

@@ -1,13 +1,6 @@
-"""Live video input: a camera device or a stream URL that OpenCV opens (``track --source``).
-
-:func:`open_source` returns the frames of a camera (``"0"``, ``"1"``, ...), a stream URL
-(``rtsp://``, ``http://``, ...) or a video file path in the interface of
-:class:`candidefit.photo.imaging.VideoFrames` (``fps``, ``frame_count``, iteration over
-``(index, time_s, frame)``, ``close``), for :func:`candidefit.photo.tracking.track_video`'s
-``frames`` argument. A source that stops delivering frames (a camera unplugged, a stream
-dropped) ends the iteration with a warning naming the frames read; the track of the frames
-before is then written as usual. :func:`pose_line` is the per-frame line ``track --source``
-prints: the head pose and the strongest action units.
+"""Live video input (``track --source``): :func:`open_source` gives a camera's, a stream's or a
+video file's frames as :class:`candidefit.photo.imaging.VideoFrames` does; a source that stops
+ends the frames with a warning. :func:`pose_line` is the per-frame line printed.
 """
 
 from __future__ import annotations
@@ -36,15 +29,8 @@ def _capture_target(source: str) -> int | str:
 
 
 def check_source(source: str) -> None:
-    """Refuse a source path that names something OpenCV's open would wait on forever: a FIFO
-    (it waits for a writer, in C code that no signal handler interrupts), a socket, a folder.
-    A regular file and a character device (a camera, ``/dev/video0``) are left to OpenCV, as are
-    camera numbers, URLs and paths that do not exist (OpenCV's own error).
-
-    Raises
-    ------
-    InputError
-        Naming ``--source`` (``param='source'``).
+    """Refuse (InputError, ``param='source'``) a path OpenCV would wait on forever: a FIFO, a
+    socket, a folder.
     """
     target = _capture_target(source)
     if isinstance(target, int) or "://" in target:
@@ -68,15 +54,8 @@ def source_name(source: str) -> str:
 
 
 class SourceFrames:
-    """The frames of an opened camera, stream or video file: iterate for ``(index, time_s, frame)``.
-
-    Attributes
-    ----------
-    source : str
-    fps : float
-        The frame rate the source declares (30 when it declares none).
-    frame_count : int or None
-        The frame count a file declares; None for a camera or stream.
+    """The frames of an opened source: iterate for ``(index, time_s, frame)``; ``fps`` (30 when
+    undeclared), ``frame_count`` (None for a camera or stream).
     """
 
     def __init__(self, cap, source: str, first: np.ndarray, fps: float, frame_count: int | None):
@@ -114,22 +93,8 @@ class SourceFrames:
 
 
 def open_source(source: str) -> SourceFrames:
-    """Open a camera (``"0"``), a stream URL or a video file with OpenCV and read its first frame.
-
-    Parameters
-    ----------
-    source : str
-        Digits: a camera device number; anything else: a URL or a path OpenCV opens.
-
-    Returns
-    -------
-    SourceFrames
-
-    Raises
-    ------
-    InputError
-        Naming the source: a FIFO, socket or folder (:func:`check_source`), OpenCV
-        cannot open it, or it delivers no frame.
+    """Open a camera (digits), a stream URL or a video file with OpenCV and read its first frame;
+    InputError naming the source when it cannot be opened or delivers nothing.
     """
     from candidefit.photo.detect import _import_cv2
     from candidefit.photo.imaging import c_stderr_silenced
@@ -156,22 +121,8 @@ def open_source(source: str) -> SourceFrames:
 
 
 def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: int = 3) -> str:
-    """One frame's line: head pose (degrees) and the ``strongest`` action units by magnitude.
-
-    Parameters
-    ----------
-    index : int
-        Frame number.
-    face : FaceFit or None
-        The frame's fitted face (None: no face).
-    names : sequence of str
-        Action unit names, in parameter order.
-    strongest : int
-        How many units to list.
-
-    Returns
-    -------
-    str
+    """One frame's line: the head pose (degrees) and the ``strongest`` action units by magnitude
+    (``names`` in parameter order).
     """
     if face is None:
         return f"frame {index}: no face"

@@ -154,32 +154,14 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
                   overlay: bool = True, gltf: bool = False, extra: dict[str, Any] | None = None,
                   mesh_frame: str = "y-up") -> dict[str, Any]:
-    """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (and with
-    ``gltf`` ``NAME_face{k}.morph.glb``) as one set, committed together with the JSON last
-    (:class:`candidefit.io.fileset.FileSet`; on failure the earlier set stays).
+    """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (and with ``gltf``
+    ``NAME_face{k}.morph.glb``) as one set, the JSON last (:class:`candidefit.io.fileset.FileSet`;
+    on failure nothing of it is left and the earlier set stays).
 
-    Parameters
-    ----------
-    name : str, optional
-        File stem; default the image file's stem (``'landmarks'`` without an image file).
-    model : CandideModel, optional
-        Triangles for the overlay, the model of the glTF files (default :func:`load_model`).
-    meshes : sequence of str
-        Mesh types per face (:meth:`FitResult.mesh_bytes`, axes ``mesh_frame``: ``'y-up'`` or
-        ``'camera'``); a face without a head pose gets none.
-    extra : dict, optional
-        Keys added to the JSON object.
-
-    Returns
-    -------
-    dict
-        The JSON object written: ``fit.to_dict()`` plus ``outputs`` (``name``, ``json``,
-        ``overlay``, ``meshes``, ``mesh_frame``, ``gltf``, ``files``).
-
-    Raises
-    ------
-    InputError
-        A file cannot be written (naming it); nothing of this set is left.
+    ``name``: default the image's stem (``'landmarks'`` without one); ``model``: the overlay's
+    triangles and the glTF model; ``meshes``: the types per face with a head pose, axes
+    ``mesh_frame`` (``'y-up'`` or ``'camera'``); ``extra``: keys added to the JSON. Returns the JSON
+    object written (``fit.to_dict()`` plus ``outputs``).
     """
     from candidefit.photo.imaging import encode_image
 

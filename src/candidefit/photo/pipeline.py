@@ -226,26 +226,11 @@ def fit_image(
 ) -> ImageFit:
     """Detect the faces of an image (or take given landmarks) and fit CANDIDE-3 to each.
 
-    Parameters
-    ----------
-    image : str, Path, ndarray or None
-        Image file, or ``HxWx3`` ``uint8`` BGR array; None only with ``landmarks`` and
-        ``image_size`` ``(width, height)``.
-    detector : LandmarkDetector, optional
-        Needed unless ``landmarks`` (one face in ``scheme`` order: a ``.pts``/``.csv``/``.json``
-        file or an array) is given.
-    options : FitOptions, optional
-        ``fit_kwargs`` (``method=``, ``lambda_t=``, ...) override them.
-
-    Returns
-    -------
-    ImageFit
-        ``faces`` is empty when the detector found no face (not an error here).
-
-    Raises
-    ------
-    InputError
-        Unreadable image, bad landmarks or options, or neither detector nor landmarks.
+    ``image``: a file or an ``HxWx3`` uint8 BGR array, None only with ``landmarks`` and
+    ``image_size`` ``(width, height)``; ``detector`` is needed unless ``landmarks`` (one face in
+    ``scheme`` order: a file or an array) are given; ``fit_kwargs`` (``method=``, ...) override
+    ``options``. ``faces`` is empty when no face was found. InputError for an unreadable image, bad
+    landmarks or options, or neither detector nor landmarks.
     """
     t0 = time.perf_counter()
     model = model if model is not None else load_model()

@@ -1,6 +1,5 @@
-"""The rows of the per-frame track table: :func:`frame_row` of one frame's face, with the pose
-and fit columns of :func:`result_columns` (which the batch dataset has too), in the order of
-:func:`table_columns`. They are written by :mod:`candidefit.io.tablefiles`.
+"""The rows of the per-frame track table (:func:`frame_row`, columns :func:`table_columns`), with
+the pose and fit columns the batch dataset shares (:func:`result_columns`).
 """
 
 from __future__ import annotations
@@ -30,12 +29,9 @@ RESULT_COLUMNS = ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_o
 
 
 def result_columns(result) -> dict[str, Any]:
-    """The head-pose and fit columns of one result, as the track table and the batch dataset
-    both have them (:data:`RESULT_COLUMNS`): ``yaw_deg``, ``pitch_deg``, ``roll_deg`` (the fit
-    JSON's ``pose`` ``yaw``/``pitch``/``roll``: degrees about the model's axes), ``tx``, ``ty``,
-    ``tz`` (the pose camera's translation), ``scale_or_focal``, ``e_flip``, ``e_flipw``,
-    ``reprojection_rmse_px``; the pose columns NaN without a head pose (estimated once, the
-    result keeps it)."""
+    """The head-pose and fit columns of one result (:data:`RESULT_COLUMNS`; degrees about the model's
+    axes, the pose camera's translation; NaN without a head pose).
+    """
     pose = result.pose_dict() or {}
     t = [float(v) for v in np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()]
     return {"yaw_deg": _nan_float(pose.get("yaw")), "pitch_deg": _nan_float(pose.get("pitch")),
@@ -52,12 +48,9 @@ def _nan_float(value) -> float:
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
               shape: np.ndarray | None = None, animation: np.ndarray | None = None,
               shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
-    """One row of the per-frame table (NaN where no face was found).
-
-    ``shape``/``animation`` override the result's parameters (fixed shape, smoothed actions);
-    ``warm_start`` says whether the fit is the warm-started one (False: fitted cold);
-    ``detected`` whether the frame was scanned by the face detector (0: its landmarks were
-    placed in the box from the previous frame's, :class:`~candidefit.photo.warmstart.RedetectionPolicy`).
+    """One row of the per-frame table (NaN without a face); ``shape``/``animation`` override the
+    result's (fixed shape, smoothed actions); ``warm_start``: the warm-started fit was kept;
+    ``detected``: the frame was scanned by the face detector.
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,

@@ -84,42 +84,13 @@ class TrackOptions:
 
 @dataclass(frozen=True, eq=False)
 class TrackResult:
-    """What :func:`track_video` did.
-
-    Attributes
-    ----------
-    rows : list of dict
-        The per-frame table (:func:`frame_row`), one row per decoded frame.
-    columns : list of str
-    shape : ndarray or None
-        The shared shape parameters once settled (None if fewer than ``settle_frames`` frames
-        had a face).
-    files : dict
-        ``name`` (the output name), ``table`` (list of paths), ``video`` (path or None),
-        ``json`` (the manifest, or None when nothing was written).
-    warnings : list of str
-        E.g. a truncated video, warm starts rejected.
-    warm_start_rejected : list of (int, str)
-        Frames whose warm-started fit the :class:`WarmStartGuard` rejected (they were fitted
-        cold), with the reason.
-    complete : bool
-        False for a run interrupted before the end (its table is the ``.partial`` set).
-    interrupted : int or None
-        The signal number that interrupted the run (``signal.SIGINT``, ``signal.SIGTERM``).
-    redetected : list of (int, str)
-        Frames detected ahead of the schedule because the face was taken to be lost
-        (:meth:`RedetectionPolicy.tracking_box`, :meth:`RedetectionPolicy.lost`), with the reason.
-    timing : dict
-        Seconds spent per stage over all frames: ``detection``, ``landmarks``, ``fit``,
-        ``total`` (wall time of the frame loop, decoding and writing included).
-    detect_every : int
-        The detection interval used (1 when the detector cannot place landmarks in a box).
-    model_fingerprint : str or None
-        :attr:`CandideModel.fingerprint <candidefit.model.candide.CandideModel.fingerprint>` of
-        the model tracked with.
-    options : FitOptions or None
-        The fit options the frames were fitted with.
-    """
+    """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and their ``columns``;
+    the shared ``shape`` once settled (else None); ``files`` (``name``, ``table``, ``video``,
+    ``json``, and ``openface``/``gltf`` when asked for); ``warnings``; the frames whose warm start
+    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
+    (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
+    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` used; the model's
+    fingerprint and the fit ``options``."""
 
     rows: list
     columns: list
@@ -140,22 +111,9 @@ class TrackResult:
         return len(self.rows)
 
     def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
-        """The track as glTF 2.0 binary: the shared :attr:`shape` as the base, the units as morph
-        targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`).
-
-        Parameters
-        ----------
-        model : CandideModel, optional
-            The model tracked with (default :func:`candidefit.model.lookup.load_model`).
-
-        Returns
-        -------
-        bytes
-
-        Raises
-        ------
-        InputError
-            No frame with a face, rows not of ``model``, pygltflib not installed.
+        """The track as glTF 2.0 binary: the shared shape as the base, the units as morph targets, one
+        keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`; ``model`` default
+        :func:`load_model`); InputError without a face or pygltflib.
         """
         model = model if model is not None else load_model()
         return track_glb_bytes(model, self.rows, self.shape)
@@ -173,12 +131,9 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``model_fingerprint``, ``options`` (:meth:`FitOptions.to_dict`), counts
-        (``warm_start_rejected``: frames refitted cold; ``frames_detected``: frames scanned by the
-        face detector), ``complete``,
-        ``interrupted_by``, shared ``shape`` (by unit name, :meth:`shape_dict`), per-stage ``timing``
-        (seconds and frames per second),
-        files, warnings."""
+        """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
+        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings.
+        """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
         return to_jsonable({"model_fingerprint": self.model_fingerprint,
@@ -197,8 +152,7 @@ class TrackResult:
                        "files": self.files, "warnings": self.warnings})
 
     def shape_dict(self) -> dict[str, float] | None:
-        """The shared shape parameters by unit name, as the fit JSON's ``shape`` (the names of
-        the rows' ``shape:NAME`` columns, in model order); None before the shape settled."""
+        """The shared shape parameters by unit name (None before the shape settled)."""
         if self.shape is None or not self.rows:
             return None
         names = [c[len("shape:"):] for c in self.rows[0] if c.startswith("shape:")]
@@ -506,11 +460,9 @@ class _TrackWriter:
             self.fset.discard()
 
     def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None, extra: dict) -> TrackResult:
-        """Finish and commit the output set of a tracked video: ``NAME_track.json`` (the manifest,
-        ``complete: true``), ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4`` (verified);
-        or, for a run interrupted after some frames, the separate set ``NAME_track.partial.json``
-        (``complete: false``) with ``NAME_track.partial.csv`` (+ ``.parquet``) and no video, which
-        leaves an earlier complete set in place."""
+        """Finish and commit the set: complete (``NAME_track.json``, the table, the verified video), or
+        for an interrupted run the separate set ``NAME_track.partial.json`` (table, no video).
+        """
         fset, stem, rows, shape, rejected = self.fset, self.stem, loop.rows, loop.fixed_shape, loop.rejected
         out_dir = fset.folder
         partial = interrupted is not None

@@ -1,6 +1,6 @@
-"""Fitting the frames of a video one after another: the warm start from the previous frame's fit
+"""Fitting a video's frames one after another (docs/tracking.md): the warm start
 (:func:`warm_start_point`), its guard (:class:`WarmStartGuard`), the re-detection policy
-(:class:`RedetectionPolicy`) and the fit of one tracked frame (:func:`fit_tracked_frame`).
+(:class:`RedetectionPolicy`) and one tracked frame (:func:`fit_tracked_frame`).
 """
 
 from __future__ import annotations
@@ -42,12 +42,12 @@ __all__ = [
 
 
 class ExponentialSmoother:
-    """Causal exponential smoothing of a parameter vector, ``y_t = α·x_t + (1 − α)·y_{t−1}``.
+    """Causal exponential smoothing ``y_t = α·x_t + (1 − α)·y_{t−1}``, α in (0, 1] (1: none);
+    ``reset()`` after a frame without a face.
 
-    Parameters
-    ----------
-    alpha : float
-        In (0, 1]; 1 is no smoothing. ``reset()`` after a frame without a face.
+    >>> s = ExponentialSmoother(0.5)
+    >>> s(np.array([2.0])), s(np.array([0.0]))
+    (array([2.]), array([1.]))
     """
 
     def __init__(self, alpha: float):
@@ -87,29 +87,8 @@ class WarmStart:
 
 
 def warm_start_point(previous: FitResult, leak: float = WARM_START_LEAK) -> WarmStart:
-    """The warm start of the next frame: actions ``a₀ = (1 − κ)·a_prev``, neutral shape, no camera.
-
-    Why not the previous camera and parameters as they are: the fit stops early (``tol``, see
-    docs/estimator.md) in a flat valley where the projective camera's 11 degrees of freedom and
-    the shape/action units trade off. Started from the previous result, every frame continues
-    that descent by an iteration or two, and over a video the camera walks down the valley
-    (pitch drift, focal length collapse, finally an exploded mesh). Re-estimating the camera by
-    the DLT every frame anchors the pose; the leak ``κ`` bounds the drift of the parameters
-    (a step δ per frame settles at ``|Δp| ≈ δ/κ`` instead of growing). The shape starts neutral:
-    until the video's shape is fixed (:func:`~candidefit.photo.tracking.track_video`), each
-    frame estimates its own, as a cold fit does, so that their median pools independent estimates; afterwards the fixed
-    shape replaces it.
-
-    Parameters
-    ----------
-    previous : FitResult
-        The previous frame's fit.
-    leak : float
-        ``κ`` in [0, 1]; 0 keeps the parameters, 1 is a cold start.
-
-    Returns
-    -------
-    WarmStart
+    """The warm start of the next frame: actions ``a₀ = (1 − κ)·a_prev`` (``κ`` = ``leak`` in [0, 1]),
+    neutral shape, no camera (re-estimated every frame; why: docs/tracking.md).
     """
     if not 0.0 <= leak <= 1.0:
         raise InputError(f"warm-start leak must be in [0, 1], got {leak}")
@@ -123,9 +102,8 @@ def _feature_radius(points: np.ndarray) -> float:
 
 
 def camera_scale(result: FitResult) -> float | None:
-    """Pixels per model unit at the face, ``f / t_z`` of the (pinhole) pose camera.
-
-    None when the fit has no pose camera or the face is not in front of the camera.
+    """Pixels per model unit at the face, ``f / t_z`` of the pose camera (None without one, or
+    behind the camera).
     """
     cam = result.pose_camera
     if cam is None or not (math.isfinite(cam.t[2]) and cam.t[2] > 0):
@@ -134,24 +112,11 @@ def camera_scale(result: FitResult) -> float | None:
 
 
 class WarmStartGuard:
-    """Decides whether a warm-started fit is as good as a cold fit would be, by cheap tests.
-
-    A warm start is accepted only if all of these hold (else the frame is refitted cold):
-
-    1. everything is finite and the face is in front of the camera;
-    2. the fit error relative to the face size, ``rmse / ρ`` (ρ the feature points' RMS radius),
-       is at most ``error_factor`` times the median of the last ``history`` accepted frames
-       (plus ``error_slack``);
-    3. the camera scale (:func:`camera_scale`) is within a factor ``scale_factor`` of the
-       median of the last accepted frames;
-    4. every projected mesh vertex lies inside the face box widened by ``box_margin`` box
-       sizes on each side.
-
-    Parameters
-    ----------
-    error_factor, error_slack, scale_factor, box_margin : float
-    history : int
-        Accepted frames remembered (:meth:`record`); :meth:`reset` after a frame without a face.
+    """Accepts a warm-started fit only if it is finite and in front of the camera, its error
+    ``rmse / ρ`` at most ``error_factor`` × the median of the last ``history`` accepted frames
+    (+ ``error_slack``), its camera scale within ``scale_factor`` of theirs, and its mesh inside
+    the face box widened by ``box_margin`` (docs/tracking.md); :meth:`reset` after a frame without
+    a face.
     """
 
     def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
@@ -177,12 +142,8 @@ class WarmStartGuard:
             self._scales = (self._scales + [scale])[-self.history:]
 
     def rejection(self, face: FaceFit) -> str | None:
-        """Why the warm-started ``face`` is not accepted, or None if it is.
-
-        Returns
-        -------
-        str or None
-            ``'not finite'``, ``'fit error'``, ``'camera scale'`` or ``'mesh outside the face box'``.
+        """Why the warm-started ``face`` is not accepted (``'not finite'``, ``'fit error'``, ``'camera
+        scale'``, ``'mesh outside the face box'``), or None.
         """
         r = face.result
         verts = r.projected_vertices()
@@ -224,33 +185,12 @@ def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | N
 
 
 class RedetectionPolicy:
-    """When :func:`~candidefit.photo.tracking.track_video` runs the face detector, and where it
-    looks for the face otherwise.
-
-    A frame is detected (scanned for faces) when
-
-    1. no face was found or tracked in the previous frame (also the first frame);
-    2. ``every`` frames have passed since the last detection (``every = 1``: every frame);
-    3. the box from the previous frame's landmarks leaves the frame;
-    4. the content of that box changed: the normalised cross-correlation of its grey content
-       (``patch`` × ``patch`` pixels) with the previous frame's is below ``min_similarity``
-       (a face that jumped; the shape predictor would put a face into any box).
-
-    Otherwise the box is the previous landmarks' bounding box mapped as the last detection's
-    box sat around its landmarks (so the shape predictor sees a box like the detector's), and
-    only the landmarks are placed in it (the face's box in the table is that of its own
-    landmarks, :meth:`face_box`). A box that would move by at most ``hold`` box widths
-    stays where it is (dlib's landmarks are whole pixels: a box moving by a pixel back and
-    forth on a still face would make them, and the pose, jitter). A tracked frame whose fit is suspect (:meth:`lost`:
-    relative fit error ``rmse / ρ`` above ``error_factor`` × the median of the last ``history``
-    frames plus ``error_slack``, or the warm start rejected) is detected again at once.
-
-    Parameters
-    ----------
-    every : int
-        Frames from one detection to the next (>= 1).
-    min_similarity, error_factor, error_slack, hold : float
-    history, patch : int
+    """When :func:`~candidefit.photo.tracking.track_video` runs the face detector: no face in the
+    previous frame, ``every`` frames since the last detection, the box leaving the frame, its grey
+    content (``patch`` pixels square) correlating below ``min_similarity`` with the previous
+    frame's, or a tracked fit that is suspect (:meth:`lost`). Otherwise the landmarks are placed in
+    the previous landmarks' box, held still while it would move by at most ``hold`` widths
+    (docs/tracking.md).
     """
 
     def __init__(self, every: int = DETECT_EVERY_DEFAULT, min_similarity: float = 0.5, error_factor: float = 2.0,
@@ -272,24 +212,9 @@ class RedetectionPolicy:
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
                                                                     str | None]:
-        """Where to place the landmarks of frame ``index``, or why to detect it.
-
-        Parameters
-        ----------
-        index : int
-            Frame index.
-        image : ndarray
-            The frame (``HxWx3`` BGR).
-
-        Returns
-        -------
-        box : tuple of 4 float or None
-            The face box to place the landmarks in; None: detect the frame.
-        lost : str or None
-            Why the face is taken to be lost (the frame is then detected ahead of the
-            schedule): ``'box leaving the frame'`` or ``'box content changed'``; None when the
-            frame is tracked or its detection is due (no face before, or ``every`` frames
-            since the last detection).
+        """The box to place frame ``index``'s landmarks in (None: detect it), and why the face is taken
+        to be lost (``'box leaving the frame'``, ``'box content changed'``; None when tracked or the
+        detection is due).
         """
         if self._box is None or self._last_detection is None or index - self._last_detection >= self.every:
             return None, None
@@ -303,19 +228,8 @@ class RedetectionPolicy:
         return self._box, None
 
     def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
-        """Why a tracked frame's fit is not trusted (it is then detected), or None.
-
-        Parameters
-        ----------
-        face : FaceFit or None
-            The tracked frame's face.
-        rejected : str or None
-            The :class:`WarmStartGuard`'s reason, when it rejected the warm start.
-
-        Returns
-        -------
-        str or None
-            ``'no face'``, ``'warm start rejected'``, ``'fit error'``, ``'not finite'`` or None.
+        """Why a tracked frame's fit is not trusted (``'no face'``, ``'warm start rejected'``, ``'fit
+        error'``, ``'not finite'``), or None; ``rejected`` is the guard's reason.
         """
         if face is None:
             return "no face"
@@ -329,16 +243,8 @@ class RedetectionPolicy:
         return None
 
     def record(self, index: int, image: np.ndarray, face: FaceFit | None, detected: bool) -> None:
-        """Remember frame ``index``'s face: its box for the next frame, the box's content, its error.
-
-        Parameters
-        ----------
-        index : int
-        image : ndarray
-        face : FaceFit or None
-            None: no face (the next frame is detected).
-        detected : bool
-            Whether the frame was detected (its box then sets the box-to-landmarks relation).
+        """Remember frame ``index``'s face (None: none): its box, the box's content, its error;
+        ``detected`` frames set the box-to-landmarks relation.
         """
         if face is None:
             self.reset()
@@ -366,17 +272,8 @@ class RedetectionPolicy:
         return None if self._box is None else float(self._box[2] - self._box[0])
 
     def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
-        """The box of a tracked face: the landmarks' bounding box mapped as the last detection's
-        box sat around its landmarks (the landmarks' own box before any detection).
-
-        Parameters
-        ----------
-        landmarks : ndarray, shape (N, 2)
-
-        Returns
-        -------
-        tuple of 4 float
-            ``(x0, y0, x1, y1)``.
+        """The box ``(x0, y0, x1, y1)`` of a tracked face: its landmarks' box mapped as the last
+        detection's box sat around its landmarks.
         """
         lb = np.asarray(_landmarks_box(landmarks), dtype=float)
         if self._relation is None:
