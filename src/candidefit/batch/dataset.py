@@ -1,18 +1,6 @@
-"""The dataset on disk: Parquet partitions ``OUT/input=SLUG/part-CCCCC.parquet`` (Hive style: the
-``input`` column comes from the folder name), and ``OUT/_manifest.json``.
-
-Exactly once: a partition is written to a temporary file beside it and renamed into place
-(:func:`candidefit.util.atomic.atomic_path`), so it exists whole or not at all; what is done is
-what is on disk (a partition exists = its unit is done), never a log that could disagree with
-it. The manifest holds the options' fingerprint (a folder of other options is refused), the
-plan's units and their item counts; it is rewritten atomically at the start of every run.
-Files and folders starting with ``_`` or ``.`` are skipped by pyarrow, DuckDB and Dask.
-
-Trust: a batch reads, writes and removes only its own entries of the folder (the manifest, the
-``input=*`` partition folders and their files, ``_overlays/``), and only when they are what a
-batch makes (:func:`check_folder`): a symbolic link or another kind of file in their place, or a
-manifest naming anything but a partition of this folder (:func:`load_manifest`), is refused in
-one line, before anything is read through it, written or removed. Other files are left alone.
+"""The dataset on disk (docs/batch.md): Parquet partitions ``OUT/input=SLUG/part-CCCCC.parquet``,
+each written atomically (a partition on disk is a unit done), and ``OUT/_manifest.json``; only
+the batch's own entries are read, written or removed, and only when they are what a batch makes.
 """
 
 from __future__ import annotations
@@ -61,14 +49,9 @@ def _check_entry(path: Path, kind: int) -> None:
 
 
 def check_folder(out: Path) -> None:
-    """Refuse a dataset folder whose own entries are not what a batch makes (module docstring):
-    the manifest a regular file, each ``input=*`` a folder of regular files, ``_overlays`` a tree
-    of folders and regular files; no symbolic link among them.
-
-    Raises
-    ------
-    InputError
-        Naming the entry, one line.
+    """Refuse (InputError naming the entry) a dataset folder whose own entries are not what a batch
+    makes: a regular manifest, ``input=*`` folders of regular files, ``_overlays`` of folders and
+    regular files, no symbolic link.
     """
     out = Path(out)
     for name in (MANIFEST, LOCK):
@@ -85,9 +68,9 @@ def check_folder(out: Path) -> None:
 
 
 def _open_lock(path: Path) -> tuple[int, bool]:
-    """The lock file's descriptor, locked (``flock``, exclusive), and whether this call made the
-    file; a lock file removed meanwhile by its holder (its inode no longer the path's) is
-    opened again."""
+    """The locked (``flock``) lock file's descriptor and whether this call made it (reopened if its
+    holder removed it meanwhile).
+    """
     import fcntl
 
     for _ in range(10):
@@ -116,16 +99,9 @@ def _open_lock(path: Path) -> tuple[int, bool]:
 
 @contextmanager
 def locked(out: Path) -> Iterator[None]:
-    """Hold the dataset's lock (``OUT/_lock``, an exclusive ``flock``) while inside: one run at a
-    time writes a dataset; ``out`` is made if missing. The file stays after a run that wrote
-    the dataset (it holds the process id of the last run that held it); a run that ends with an
-    exception before any partition is on disk (refused, its cluster not started) removes the
-    lock file and the manifest it made, while still holding the lock: it leaves nothing behind.
-
-    Raises
-    ------
-    InputError
-        Another run holds the lock (naming its process), or the lock file cannot be made.
+    """Hold the dataset's lock ``OUT/_lock`` while inside (one run at a time; ``out`` made if
+    missing); a run that fails before any partition is on disk removes the lock file and the
+    manifest it made. InputError when another run holds it (naming its process).
     """
     out = Path(out)
     path = out / LOCK
@@ -165,19 +141,14 @@ def _check_units(units: Any, path: Path) -> None:
 
 
 class Manifest(dict):
-    """The manifest's JSON object: ``format``, ``fingerprint``, ``settings``, ``units``
-    (``key``, ``source``, ``kind``, ``items``, in plan order), ``inputs`` (what each input was:
-    :mod:`candidefit.batch.inputs`), ``version``."""
+    """The manifest's JSON object: ``format``, ``fingerprint``, ``settings``, ``units`` (``key``,
+    ``source``, ``kind``, ``items``), ``inputs`` (:mod:`candidefit.batch.inputs`), ``version``.
+    """
 
 
 def load_manifest(out: Path) -> Manifest | None:
-    """The manifest of ``out``, None if there is none.
-
-    Raises
-    ------
-    InputError
-        A manifest that is not one of a candidefit batch (a symbolic link, or naming anything
-        but partitions of ``out``).
+    """The manifest of ``out`` (None if there is none); InputError for one that is a link or names
+    anything but partitions of ``out``.
     """
     path = Path(out) / MANIFEST
     _check_entry(path, stat.S_IFREG)
@@ -195,9 +166,9 @@ def load_manifest(out: Path) -> Manifest | None:
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
                    previous: Manifest | None, inputs: dict | None = None) -> Manifest:
-    """Write the manifest of ``units`` and the records of their ``inputs``
-    (:func:`candidefit.batch.inputs.record_inputs`); the units and input records of ``previous`` that
-    this plan lacks are kept: their partitions stay part of the dataset."""
+    """Write the manifest of ``units`` and their ``inputs``' records, keeping those of ``previous``
+    this plan lacks (their partitions stay part of the dataset).
+    """
     from candidefit._version import __version__
 
     entries = [{"key": u.key, "source": u.source, "kind": u.kind, "items": u.n_items} for u in units]
@@ -255,25 +226,10 @@ def remove_dataset(out: Path) -> None:
 
 
 def read(out) -> Any:
-    """The dataset of a batch as one pandas DataFrame, in plan order.
-
-    One row per face (per frame for a video; a failed face, photo or video is a row with
-    ``error``); the columns of :func:`candidefit.batch.work.columns` and ``input``, the partition.
-    The rows are ordered by the manifest's units, then ``row``.
-
-    Parameters
-    ----------
-    out : str or Path
-        The batch's output folder.
-
-    Returns
-    -------
-    pandas.DataFrame
-
-    Raises
-    ------
-    InputError
-        ``out`` holds no batch (no manifest), or entries a batch does not make (:func:`check_folder`).
+    """The dataset of a batch as one pandas DataFrame: one row per face (per frame of a video; a
+    failure is a row with ``error``), the columns of :func:`candidefit.batch.work.columns` and
+    ``input``, in the manifest's unit order, then ``row``. InputError when ``out`` holds no batch
+    or entries a batch does not make.
     """
     import pandas as pd
     import pyarrow.dataset as ds

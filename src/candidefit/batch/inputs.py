@@ -1,12 +1,6 @@
-"""What each input of a batch was when its rows were fitted (size, modification time, SHA-256),
-recorded in the manifest, so that a resume of a changed input is refused instead of keeping
-stale rows beside new ones (:func:`record_inputs`, :func:`check_unchanged`).
-
-An input's record is the files its units read (:func:`unit_files`: a table, a landmark file and
-its photo, a video, the photos of a folder), keyed by the input's partition name. A file whose
-size and modification time (ns) are those recorded is taken as unchanged without being read
-again; otherwise its hash decides. Files up to :data:`FULL_HASH_BYTES` are hashed whole, larger
-ones (videos) by their size and first and last MiB.
+"""What each input of a batch was when fitted (size, modification time, SHA-256: whole up to
+:data:`FULL_HASH_BYTES`, else the size and first and last MiB), so that resuming a changed input
+is refused (docs/batch.md).
 """
 
 from __future__ import annotations
@@ -68,11 +62,10 @@ def _file_record(path: str, known: dict | None) -> dict[str, Any] | None:
 
 def record_inputs(units: Iterable[WorkUnit], previous: dict | None = None,
                   folders: Iterable[str] = ()) -> dict[str, dict]:
-    """The record of each input of ``units``: ``{partition name: {"source", "files": {path: {size,
-    mtime_ns, sha256}}}}``; the hashes of ``previous`` are reused for files whose size and time
-    did not change. Each of ``folders`` (the folder inputs) lists every file of its units, its
-    videos' too (they have partitions of their own), so that a video added to or removed from
-    the folder is a change of the folder."""
+    """The record of each input of ``units``, ``{partition name: {"source", "files": {path: {size,
+    mtime_ns, sha256}}}}``, reusing ``previous``'s hashes of files whose size and time are
+    unchanged; a folder input lists its videos too.
+    """
     from candidefit.batch.plan import input_slug
 
     previous = previous or {}
@@ -108,13 +101,8 @@ def _difference(old: dict, new: dict) -> tuple[str, str] | None:
 
 
 def check_unchanged(previous: dict | None, now: dict[str, dict]) -> None:
-    """Refuse a resume whose inputs changed since the dataset recorded them (``previous``: the
-    manifest's ``inputs``; None, a dataset of a release before the records: nothing checked).
-
-    Raises
-    ------
-    InputError
-        Naming the input and what changed, one line.
+    """Refuse (InputError naming the input and the change) a resume whose inputs changed since
+    ``previous`` (the manifest's ``inputs``; None: nothing checked).
     """
     if not isinstance(previous, dict):
         return

@@ -1,17 +1,5 @@
-"""The plan of a batch: its inputs expanded into work units (:mod:`candidefit.batch.units`).
-
-- a ``.csv`` file is a MUCT-style landmark table (:func:`candidefit.evaluation.muct_data.read_muct`),
-  cut into chunks of ``chunk_size`` rows;
-- a ``.pts`` or ``.json`` file is one face's landmarks, with the photo of the same stem beside
-  it (or the given image size);
-- a video file (:data:`VIDEO_SUFFIXES`) is cut into units of ``video_chunk`` frames
-  (:class:`~candidefit.batch.units.VideoRange`; every ``every``-th frame; the last unit runs to
-  the end whatever the container declares);
-- a photo (:data:`IMAGE_SUFFIXES`) is one unit; a folder is searched recursively for photos and
-  videos (by extension, in sorted order), its photos cut into chunks (of one photo in a folder
-  of up to 31, of :data:`PHOTOS_PER_CHUNK` from 128 photos on).
-
-An input that cannot be planned (missing, a table that cannot be read) is a
+"""The plan of a batch: its inputs expanded into work units (:mod:`candidefit.batch.units`; which
+input becomes which units: docs/batch.md). An input that cannot be planned is a
 :class:`~candidefit.batch.units.FailedInput` unit: one error row, the run goes on.
 """
 
@@ -58,9 +46,9 @@ def input_slug(source: str) -> str:
 
 
 def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[str]]:
-    """The photos, the videos and the other files under ``folder`` (recursive, sorted, hidden
-    ones left out, and the batch's own output folder ``out``: its overlays are no input; the
-    others relative to ``folder``)."""
+    """The photos, the videos and the other files under ``folder`` (recursive, sorted, hidden ones
+    and the output folder ``out`` left out).
+    """
     photos: list[str] = []
     videos: list[str] = []
     others: list[str] = []
@@ -116,20 +104,8 @@ def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:
 
 
 def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
-    """``units`` with each video that an earlier run planned as one :class:`VideoFile` (a
-    dataset made before videos were split; its manifest's unit ``kind``) planned so again: its
-    partition ``part-00000`` then means the same frames as on disk.
-
-    Parameters
-    ----------
-    units : list of WorkUnit
-        A plan (:func:`plan_units`).
-    previous_units : iterable of dict
-        The ``units`` of the dataset's manifest (``key``, ``kind``).
-
-    Returns
-    -------
-    list of WorkUnit
+    """``units`` with each video an earlier run planned as one :class:`VideoFile` (per
+    ``previous_units``, the manifest's) planned so again.
     """
     whole = {e.get("key") for e in previous_units if e.get("kind") == VideoFile.__name__}
     out: list[WorkUnit] = []
@@ -142,21 +118,8 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 
 
 def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
-    """``units`` with the photos of each folder that an earlier run planned in chunks of another
-    size (a dataset made before folders of under 128 photos were split finer; its manifest's
-    ``items`` of ``part-00000``) chunked as then: its partitions on disk then hold the same photos
-    as the units of the same names, so no photo is fitted twice on resuming.
-
-    Parameters
-    ----------
-    units : list of WorkUnit
-        A plan (:func:`plan_units`).
-    previous_units : iterable of dict
-        The ``units`` of the dataset's manifest (``key``, ``kind``, ``items``).
-
-    Returns
-    -------
-    list of WorkUnit
+    """``units`` with each folder's photos chunked as ``previous_units`` (the manifest's) did, so that
+    no photo is fitted twice on resuming.
     """
     first = {}
     for e in previous_units:
@@ -181,9 +144,7 @@ def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 
 
 def _landmark_unit(source: str, slug: str, config: BatchConfig) -> LandmarkFile:
-    """The unit of a landmark file, checked here (readable landmarks; a photo beside it or
-    ``config.image_size``) so that a run of nothing but bad landmark files is refused before
-    anything starts."""
+    """The unit of a landmark file, checked here (readable; a photo beside it or ``image_size``)."""
     from candidefit.io.landmarks import read_landmarks
 
     read_landmarks(source)
@@ -231,27 +192,8 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
 
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
-    """Every unit of ``inputs``, in input order.
-
-    Parameters
-    ----------
-    inputs : iterable of str or Path
-    config : BatchConfig
-    warn : callable(str)
-        Receives one line per problem found while planning that no error row records (e.g. a
-        MUCT ``ir`` row that is not the mirror of its ``i`` row). An input that cannot be read
-        becomes a :class:`FailedInput` unit and a skipped table row a :class:`SkippedRows` row
-        instead (:attr:`WorkUnit.planned_errors`), reported once by the run's failures.
-
-    Returns
-    -------
-    list of WorkUnit
-        Each partition once (an input given twice is planned once).
-
-    Raises
-    ------
-    InputError
-        No input given.
+    """Every unit of ``inputs``, in input order, each partition once; ``warn`` receives the planning
+    problems no error row records. InputError when no input is given.
     """
     sources = [os.fspath(p) for p in inputs]
     if not sources:

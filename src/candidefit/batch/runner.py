@@ -1,11 +1,6 @@
-"""Run a batch on Dask: :func:`run` plans the units, skips those on disk, sends the rest to a
-``dask.distributed`` cluster (a scheduler's address, or a local cluster it starts and stops) and
-writes each unit's partition as it comes back.
-
-The workers fit (:func:`candidefit.batch.work.run_unit`) and return the partition's bytes; the
-client writes them (so the dataset folder need only be reachable from the client; the inputs
-must be readable by the workers). A local cluster is always shut down, on success, error and
-Ctrl-C alike.
+"""Run a batch on Dask (:func:`run`): plan the units, skip those on disk, send the rest to a
+cluster (a scheduler's, or a local one started and always shut down here) and write each
+partition as it comes back (the workers return its bytes).
 """
 
 from __future__ import annotations
@@ -55,14 +50,7 @@ except ImportError:  # pragma: no cover - without the 'batch' extra run() refuse
 
 
 class BatchPlugin(_PluginBase):
-    """The Dask worker plugin that gives each worker its :class:`WorkerState` (``setup`` runs once
-    per worker, also on workers that join later).
-
-    Parameters
-    ----------
-    model : CandideModel
-        Sent to the workers (they need no model file).
-    """
+    """The Dask worker plugin that gives each worker its :class:`WorkerState` of ``model``."""
 
     name = PLUGIN_NAME
 
@@ -82,34 +70,11 @@ class BatchPlugin(_PluginBase):
 
 @dataclass
 class BatchSummary:
-    """What a batch run did, and what the dataset holds.
-
-    Attributes
-    ----------
-    output : str
-        The dataset folder.
-    units : int
-        Units of the plan.
-    units_run : int
-        Units fitted by this run (the others were on disk already).
-    faces : int
-        Rows of the dataset with a fitted face.
-    failures : int
-        Rows with an error (a face, photo, frame or input that failed).
-    failed : list of str
-        The first failures, ``SOURCE [ITEM]: message`` (at most :data:`MAX_LISTED`).
-    faces_run : int
-        Faces fitted by this run.
-    seconds : float
-        Wall time of this run, cluster start-up included.
-    faces_per_s : float
-        ``faces_run / seconds``.
-    workers : int
-    scheduler : str
-    dashboard : str or None
-        The dashboard's address (None: not available, bokeh is not installed).
-    memory_per_worker_mb : list of float
-        Resident memory of each worker process at the end (MB).
+    """What a batch run did and what the dataset holds: ``units`` planned and ``units_run``,
+    ``faces`` and ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`),
+    ``faces_run`` by this run, ``seconds`` (cluster start-up included), ``faces_per_s``, the
+    cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh) and
+    ``memory_per_worker_mb``.
     """
 
     output: str
@@ -148,10 +113,9 @@ def _require_dask() -> None:
 
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while inside (in the main thread; elsewhere nothing changes): processes
-    started meanwhile inherit the disposition, and Python leaves an ignored SIGINT ignored, so
-    a Ctrl-C at the terminal, sent to the whole process group, reaches only the client, which
-    shuts the cluster down (instead of every worker printing its own traceback)."""
+    """SIGINT ignored while inside (main thread only): the workers started meanwhile inherit it, so a
+    Ctrl-C reaches only the client, which shuts the cluster down.
+    """
     import signal
     import threading
 
@@ -346,26 +310,12 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
         model=None, hooks: BatchHooks | None = None, **fit_kwargs) -> BatchSummary:
     """Fit every face of ``inputs`` on a Dask cluster into the Parquet dataset ``out`` (docs/batch.md).
 
-    Parameters
-    ----------
-    inputs : sequence of str or Path
-        Photos, folders (recursive), videos, landmark files (``.pts``/``.json``, with the photo
-        of the same stem beside them or ``config.image_size``), MUCT-style tables (``.csv``).
-    config : BatchConfig, optional
-        The settings that shape the rows; ``fit_kwargs`` (``method=``, ...) override its options.
-    scheduler : str, optional
-        A Dask scheduler's address (``tcp://host:8786``); default: a local cluster of
-        ``workers`` processes (default: the usable CPUs), started and shut down here.
-    resume : bool
-        Fit only the units not on disk (default); False removes the dataset first.
-    retry_failed : bool
-        Also refit the units whose partition holds an error row.
-
-    Raises
-    ------
-    InputError
-        A bad option, an output folder of other settings (``param='out'``), a scheduler that
-        cannot be reached (``param='scheduler'``), the batch extra not installed.
+    ``inputs``: photos, folders, videos, landmark files, MUCT-style tables; ``config``: the settings
+    that shape the rows (``fit_kwargs`` override its options); ``scheduler``: a Dask scheduler's
+    address, default a local cluster of ``workers`` processes; ``resume`` False removes the dataset
+    first; ``retry_failed`` refits the units with an error row. InputError for a bad option, a
+    folder of other settings (``param='out'``), an unreachable scheduler (``param='scheduler'``), or
+    the batch extra missing.
     """
     import warnings
 

@@ -1,11 +1,5 @@
-"""Whether a scheduler address answers as a Dask scheduler, before ``dask.distributed`` is let
-near it (:func:`check_scheduler`).
-
-Dask's TCP protocol starts with each side sending a handshake: an 8-byte frame length, then
-msgpack frames holding ``compression``, ``python`` and ``pickle-protocol``. ``distributed``
-allocates whatever length the peer sends (an HTTP server's ``HTTP/1.1`` read as a length is
-3.07 EiB) and waits for the handshake without a time limit. This check reads the peer's first
-bytes itself, with a deadline and a size bound, and refuses anything else in one line.
+"""Whether a scheduler address answers with a Dask handshake, read with a deadline and a size
+bound before ``dask.distributed`` (which trusts the length the peer sends) is let near it.
 """
 
 from __future__ import annotations
@@ -71,17 +65,8 @@ def _handshake(body: bytes) -> dict:
 
 
 def check_scheduler(address: str, timeout: float) -> None:
-    """Refuse ``address`` unless a Dask scheduler (or another Dask server) answers there within
-    ``timeout`` seconds (connect and handshake together).
-
-    Only ``tcp://`` addresses (and ``host:port``) are checked; others (``tls://``, ``inproc://``,
-    ``ucx://``) are left to ``distributed``.
-
-    Raises
-    ------
-    InputError
-        ``param='scheduler'``, one line: cannot reach it, it sent no handshake in time, or it
-        answered with something else.
+    """Refuse (InputError, ``param='scheduler'``) a ``tcp://`` address where no Dask server sends its
+    handshake within ``timeout`` seconds; other schemes are left to ``distributed``.
     """
     from distributed.comm.addressing import parse_address, parse_host_port
 

@@ -1,12 +1,6 @@
-"""The work units of a batch: chunks of MUCT table rows, chunks of photos, one landmark file,
-a range of a video's frames; and what one unit's fit gives (its rows).
-
-Every unit is one partition of the dataset (``input=SLUG/part-CCCCC.parquet``) and knows how to
-fit itself on a worker (:meth:`WorkUnit.rows`) through the library: MUCT rows through the
-:class:`~candidefit.fit.fitter.Fitter` of their per-face sub-scheme, photos and landmark files
-through :func:`candidefit.photo.pipeline.fit_image`, videos through
-:func:`candidefit.photo.imaging.iter_video_frames` and ``fit_image`` per frame. A problem with
-one face, photo or video is a row with its ``error`` message, never an exception.
+"""The work units of a batch (MUCT rows, photos, a landmark file, a range of a video's frames),
+each one partition that fits itself on a worker (:meth:`WorkUnit.rows`); a failure is a row
+with its ``error``, never an exception.
 """
 
 from __future__ import annotations
@@ -36,9 +30,7 @@ TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converg
 
 
 def parameter_columns(model) -> tuple[list[str], list[str]]:
-    """The columns of the shape and of the animation parameters: their short ids, as in the short
-    track table (:func:`candidefit.io.tables.shape_unit_short_ids`, ``SU0`` …; the animation
-    units' own ``AUV11``, ``FAP3`` …)."""
+    """The columns of the shape and animation parameters: their short ids (``SU0``, ``AUV11``, ...)."""
     from candidefit.io.tables import shape_unit_short_ids
 
     return list(shape_unit_short_ids(model)), list(model.animation_unit_ids)
@@ -61,37 +53,16 @@ _RESULT_NAN = ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_f
 
 def face_row(model, base: dict[str, Any], result=None, box=None, score=None, timing=None,
              error: str | None = None) -> dict[str, Any]:
-    """One row: ``base`` (chunk, row, source, item, ...), the fit's pose, parameters and measures
-    (NaN/None without a result), stage timing and the error message (:func:`face_rows` of one).
-
-    Parameters
-    ----------
-    model : CandideModel
-        For the parameter columns (:func:`parameter_columns`).
-    base : dict
-        The row's place: ``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
-        ``face``, ``n_detected``.
-    result : FitResult, optional
-    box : 4 floats, optional
-    score : float, optional
-    timing : dict, optional
-        Seconds: ``read``, ``detection``, ``landmarks``, ``fit``.
-    error : str, optional
-
-    Returns
-    -------
-    dict
+    """One row: ``base`` (``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
+    ``face``, ``n_detected``), the fit's pose, parameters and measures (NaN/None without a result),
+    the stage seconds and the error (:func:`face_rows` of one).
     """
     return face_rows(model, [base], [result], [box], [score], [timing], [error])[0]
 
 
 def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, scores: list, timings: list,
               errors: list) -> list[dict[str, Any]]:
-    """The rows of many faces (each list one entry per row; a result None: NaN/None measures).
-
-    The parameter columns are made from the stacked parameters at once; the head pose, estimated
-    inside the fit (in ``t_fit_s``), is read into its columns once per result (``t_pose_s``).
-    """
+    """The rows of many faces (each list one entry per row), the parameter columns made at once."""
     shape_ids, anim_ids = parameter_columns(model)
     fitted = [r for r in results if r is not None]
     params = (np.array([np.concatenate([r.shape, r.animation]) for r in fitted], dtype=float).tolist()
@@ -133,19 +104,8 @@ def _result_values(result) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class WorkUnit:
-    """One partition's worth of work.
-
-    Attributes
-    ----------
-    input : str
-        The partition's ``input`` value (:func:`candidefit.batch.plan.input_slug` of the input).
-    source : str
-        The input as given (file or folder).
-    chunk : int
-        The unit's number within its input.
-    fits : bool
-        Whether the unit has anything to fit (False: only error rows, e.g. an input that could
-        not be read); a run whose units all have ``fits`` False is refused before any cluster starts.
+    """One partition's worth of work: its ``input`` value (:func:`candidefit.batch.plan.input_slug`),
+    the ``source`` as given, its ``chunk`` number, and whether it ``fits`` anything.
     """
 
     fits: ClassVar[bool] = True
@@ -179,18 +139,7 @@ class WorkUnit:
         return ()
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        """Fit the unit; one row per face (failures are rows with ``error``).
-
-        Parameters
-        ----------
-        state : candidefit.batch.work.WorkerState
-            The worker's model, Fitters and detector.
-        config : candidefit.batch.work.BatchConfig
-
-        Returns
-        -------
-        list of dict
-        """
+        """Fit the unit with the worker's ``state``; one row per face (failures are rows with ``error``)."""
         raise NotImplementedError
 
     def _base(self, row: int, **kw) -> dict[str, Any]:
@@ -343,21 +292,9 @@ class LandmarkFile(WorkUnit):
 
 @dataclass(frozen=True)
 class VideoFile(WorkUnit):
-    """Every ``every``-th frame (by index: ``index % every == 0``) of a video's frames ``start``
-    to ``stop`` (exclusive; None: to the end), each detected and fitted on its own (no tracking:
-    the rows do not depend on how the work is split); a frame without a face is a row with
-    ``face`` -1 and no error.
-
-    As a unit of its own (kind ``VideoFile``) it is the whole video: the unit of datasets made
-    before videos were split (:class:`VideoRange`), kept when such a dataset is resumed.
-
-    Attributes
-    ----------
-    every : int
-    frames : int
-        The frame count the container declares (1 if unknown).
-    start, stop : int, int or None
-        The frame range.
+    """Every ``every``-th frame of a video's frames ``start`` to ``stop`` (None: the end), each
+    detected and fitted on its own; a frame without a face is a row with ``face`` -1. As a unit of
+    its own it is the whole video (datasets made before videos were split).
     """
 
     every: int = 1
@@ -415,10 +352,9 @@ class VideoFile(WorkUnit):
 
 @dataclass(frozen=True)
 class VideoRange(VideoFile):
-    """A range of a video's frames (``start`` to ``stop``): a video is cut into units of
-    ``video_chunk`` frames (:func:`candidefit.batch.plan.plan_units`), so that a killed run
-    resumes at the last range not written instead of at frame 0; their rows, read in partition
-    order, are those of the whole video."""
+    """A range of a video's frames, ``video_chunk`` long, so that a killed run resumes at the last
+    range not written.
+    """
 
 
 def frames_of(path: Path) -> int:

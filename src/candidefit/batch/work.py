@@ -1,7 +1,5 @@
 """What runs on a Dask worker: the batch's settings (:class:`BatchConfig`), the worker's state
-(:class:`WorkerState`: the model, one :class:`~candidefit.fit.fitter.Fitters`, the detector made
-at its first use) installed by a worker plugin (:class:`candidefit.batch.runner.BatchPlugin`), and the task
-:func:`run_unit` (a unit's rows as an Arrow table, serialised).
+(:class:`WorkerState`) and the task :func:`run_unit`.
 """
 
 from __future__ import annotations
@@ -31,17 +29,8 @@ ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000}
 
 @dataclass(frozen=True)
 class DetectorSpec:
-    """How a worker makes its face detector (:func:`candidefit.photo.detectors.make_detector`).
-
-    Attributes
-    ----------
-    name : str
-        ``dlib`` (68 iBUG points) or ``mediapipe`` (478 Face Mesh points); each photo and video
-        frame is detected on its own (no tracking: the rows do not depend on how the work is split).
-    upsample : int, optional
-        dlib upsampling 0-4 (None: automatic).
-    cnn : bool
-        dlib's CNN face detector.
+    """How a worker makes its face detector (:func:`candidefit.photo.detectors.make_detector`):
+    ``dlib`` or ``mediapipe``, dlib's ``upsample`` (None: auto) and ``cnn``.
     """
 
     name: str = "dlib"
@@ -64,32 +53,14 @@ class DetectorSpec:
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """The settings of a batch that change its rows (their fingerprint guards a dataset).
+    """The settings of a batch that change its rows (their fingerprint guards a dataset): fit
+    ``options``, ``detector``, ``all_faces`` and ``min_score`` (:class:`FaceSearch`), every
+    ``every``-th video frame, ``image_size`` and ``scheme`` of landmark files, MUCT rows per unit
+    (``chunk_size``), video frames per unit (``video_chunk``), ``max_pixels``; and, not in the
+    fingerprint, ``overlays`` (written under ``out/_overlays/``) and ``out``.
 
-    Attributes
-    ----------
-    options : FitOptions
-    detector : DetectorSpec
-    all_faces : bool
-        Every detected face scoring at least ``min_score`` (default: the pick of
-        :func:`candidefit.photo.detect.select_faces`).
-    min_score : float, optional
-    every : int
-        Every ``every``-th video frame.
-    image_size : (int, int), optional
-        Of landmark files without a photo beside them.
-    scheme : str
-        Of landmark files.
-    chunk_size : int
-        MUCT rows per unit.
-    video_chunk : int
-        Video frames per unit (:class:`~candidefit.batch.units.VideoRange`).
-    max_pixels : int
-        Larger photos are refused (:func:`candidefit.photo.imaging.read_image`).
-    overlays : bool
-        Write overlays and meshes beside the dataset (``_overlays/INPUT/``).
-    out : str
-        The dataset folder (for the overlays).
+    >>> BatchConfig(every=2).fingerprint() == BatchConfig().fingerprint()
+    False
     """
 
     options: FitOptions = FitOptions()
@@ -106,9 +77,9 @@ class BatchConfig:
     out: str = "."
 
     def fingerprint_fields(self) -> dict[str, Any]:
-        """The settings that shape the rows, as JSON values (not ``out``, ``overlays``; the
-        settings added since the first release, :data:`ADDED_SETTINGS`, only when not at their
-        default, so that a dataset made before them keeps its fingerprint and resumes)."""
+        """The settings that shape the rows, as JSON values (those of :data:`ADDED_SETTINGS` only when
+        not at their default, so that older datasets keep their fingerprint).
+        """
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("overlays")
@@ -124,12 +95,7 @@ class BatchConfig:
 
 
 class WorkerState:
-    """A worker's model, Fitters (one precomputed setup per scheme and options) and detector.
-
-    Parameters
-    ----------
-    model : CandideModel
-    """
+    """A worker's model, Fitters (one setup per scheme and options) and detector."""
 
     def __init__(self, model):
         from candidefit.fit.fitter import Fitters
@@ -196,23 +162,9 @@ def arrow_schema(model):
 
 
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
-    """The task of one unit on a worker: its rows as a Parquet file's bytes (the client writes it).
-
-    An exception escaping :meth:`WorkUnit.rows` (a bug) becomes one error row, so that the unit
-    is recorded as failed and the run goes on.
-
-    Parameters
-    ----------
-    unit : WorkUnit
-    config : BatchConfig
-    model : CandideModel, optional
-        Used outside a Dask worker (a worker uses its plugin's).
-
-    Returns
-    -------
-    bytes
-        A Parquet file (:func:`arrow_schema`); the warnings the fit raised (a truncated video)
-        are in its metadata (:func:`partition_warnings`), not printed by the worker.
+    """The task of one unit: its rows as a Parquet file's bytes, the fit's warnings in its metadata
+    (:func:`partition_warnings`); an exception escaping :meth:`WorkUnit.rows` becomes one error row.
+    ``model``: outside a Dask worker.
     """
     state = _state(model)
     with warnings.catch_warnings(record=True) as caught:  # for the client to report (partition_warnings)
