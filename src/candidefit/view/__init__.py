@@ -1,11 +1,6 @@
-"""``candidefit view``: a self-contained HTML viewer of a fit or a track.
-
-:func:`~candidefit.view.scene.load_scene` reads a ``fit -o`` result JSON or a ``track`` table (CSV
-or Parquet) into a :class:`~candidefit.view.scene.Scene` (a track's video frames read by
-:mod:`candidefit.view.frames`, each frame's mesh over its own video frame); :func:`~candidefit.view.page.render_page` /
-:func:`~candidefit.view.page.write_page` make the page (the project's own canvas renderer of the
-184-triangle mesh, sliders of the 14 shape and 65 animation units, play/pause and a frame slider
-for a track); :func:`~candidefit.view.serve.serve_page` serves it on 127.0.0.1.
+"""``candidefit view``: a self-contained HTML viewer of a fit or a track: :func:`~candidefit.view.scene.load_scene`
+reads the input, :func:`~candidefit.view.page.write_page` makes the page (the mesh, unit sliders,
+play/pause for a track), :func:`~candidefit.view.serve.serve_page` serves it on 127.0.0.1.
 """
 
 from candidefit.view.frames import MAX_TRACK_IMAGE_BYTES, MAX_TRACK_IMAGES, FrameImages

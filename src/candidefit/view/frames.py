@@ -1,12 +1,7 @@
-"""The images under the mesh: a photo, or the video frame of each row of a track, as JPEG bytes.
-
-A track's page holds the image of every row's video frame (the ``frame`` column), so that each
-frame's mesh is drawn over its own image. To keep the page quick to open the images are scaled
-to at most :data:`TRACK_IMAGE_SIDE` pixels on their longer side and JPEG-encoded at quality
-:data:`TRACK_JPEG_QUALITY`; at most :data:`MAX_TRACK_IMAGES` are embedded (more rows: every
-k-th video frame, the smallest stride that fits) and at most :data:`MAX_TRACK_IMAGE_BYTES` bytes
-(the rest of the frames keep the last embedded image). A row without its own image shows the
-nearest earlier one, and the page says which frame that is.
+"""The images under the mesh: a photo, or each track row's video frame, as JPEG bytes scaled to
+:data:`TRACK_IMAGE_SIDE`; at most :data:`MAX_TRACK_IMAGES` frames (every k-th beyond) and
+:data:`MAX_TRACK_IMAGE_BYTES` bytes are embedded, a row without its own showing the nearest
+earlier one.
 """
 
 from __future__ import annotations
@@ -35,17 +30,8 @@ TRACK_JPEG_QUALITY = 70
 
 @dataclass(frozen=True, eq=False)
 class Background:
-    """The photo or video frame under the mesh: JPEG bytes of the (possibly scaled) image.
-
-    Attributes
-    ----------
-    jpeg : bytes
-    width, height : int
-        Of the JPEG.
-    scale : float
-        JPEG pixels per image pixel (≤ 1; the frames' projections are scaled by it).
-    video_frame : bool
-        A video's frame (not a photo).
+    """The photo or video frame under the mesh: JPEG bytes, their ``width``/``height``, ``scale``
+    (JPEG pixels per image pixel, ≤ 1) and whether it is a ``video_frame``.
     """
 
     jpeg: bytes
@@ -57,18 +43,8 @@ class Background:
 
 @dataclass(frozen=True, eq=False)
 class FrameImages:
-    """The embedded video frames of a track.
-
-    Attributes
-    ----------
-    jpegs : tuple of bytes
-        One JPEG per embedded frame (all of one size, the first one's :class:`Background`).
-    video_frames : tuple of int
-        The video frame index of each JPEG, increasing.
-    stride : int
-        Every ``stride``-th wanted frame was embedded (1: all).
-    notes : tuple of str
-        What was left out (a stride, the byte limit, frames the video does not have).
+    """The embedded video frames of a track: the JPEGs (all of one size), their video frame indices
+    (increasing), the ``stride`` used and ``notes`` on what was left out.
     """
 
     jpegs: tuple[bytes, ...]
@@ -79,12 +55,8 @@ class FrameImages:
 
 
 def encode_jpeg(image: np.ndarray, side: int, quality: int, path: Path, video_frame: bool = False) -> Background:
-    """``image`` (BGR) scaled down to at most ``side`` pixels on its longer side, as a JPEG.
-
-    Raises
-    ------
-    InputError
-        OpenCV cannot encode it (naming ``path``).
+    """``image`` (BGR) scaled down to at most ``side`` pixels on its longer side, as JPEG bytes
+    (InputError naming ``path`` when OpenCV cannot encode it).
     """
     import cv2  # the caller read the image with OpenCV
 
@@ -106,22 +78,8 @@ def _kept(wanted: Sequence[int]) -> tuple[list[int], int]:
 
 
 def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
-    """The frames ``wanted`` (video frame indices) of ``video`` as JPEGs (see the module docstring).
-
-    Parameters
-    ----------
-    video : str or Path
-    wanted : sequence of int
-        The rows' video frame indices (in any order, repeated or not).
-
-    Returns
-    -------
-    FrameImages
-
-    Raises
-    ------
-    InputError
-        The video cannot be read, or has none of the wanted frames (naming it).
+    """The frames ``wanted`` (video frame indices, any order) of ``video`` as :class:`FrameImages`;
+    InputError when the video cannot be read or has none of them.
     """
     from candidefit.photo.imaging import iter_video_frames
 

@@ -1,11 +1,7 @@
-"""The viewer page: one self-contained HTML file (inline JS and CSS, the photo as a data URL).
-
-:func:`page_data` is the JSON the page embeds: the model's mean shape ``v̄``, triangles and the
-columns of ``S`` and ``A`` as sparse ``(row, value)`` lists (so that the page computes
-``v = v̄ + S·s + A·a``, Eq. 1, as the sliders move), and per frame ``s``, ``a``, the 3×4
-projection to the shown image's pixels, the head rotation, ``e_flip`` and the error.
-:func:`render_page` fills the template (``viewer.html``, ``viewer.js``, ``viewer.css``, package
-data of :mod:`candidefit.view`); :func:`write_page` writes it atomically.
+"""The viewer page: one self-contained HTML file; :func:`page_data` is the JSON it embeds (the
+model's ``v̄``, triangles and the sparse columns of ``S`` and ``A``, so that the page computes
+Eq. 1 as the sliders move, and per frame ``s``, ``a``, the projection, the head rotation,
+``e_flip`` and the error).
 """
 
 from __future__ import annotations
@@ -36,17 +32,11 @@ def _round(values: Any, digits: int = DIGITS) -> list:
 
 
 def sparse_columns(M: np.ndarray) -> list[list[float]]:
-    """The columns of a unit matrix (3N × K: ``S`` or ``A``) as ``[row, value, row, value ...]``
-    lists of their non-zero entries (row ``3·i + c``: vertex ``i``, coordinate ``c``), the
-    compact form of Eq. 1's ``S·s`` / ``A·a`` the page multiplies.
+    """The columns of a unit matrix ``M`` (3N × K: ``S`` or ``A``) as ``[row, value, ...]`` lists of
+    their non-zero entries (the compact form of Eq. 1's ``S·s`` the page multiplies).
 
-    Parameters
-    ----------
-    M : ndarray, shape (3N, K)
-
-    Returns
-    -------
-    list of K lists
+    >>> sparse_columns(np.array([[0.0, 1.0], [2.0, 0.0], [0.0, 0.5]]))
+    [[1, 2.0], [0, 1.0, 2, 0.5]]
     """
     out = []
     for col in np.asarray(M, dtype=float).T:
@@ -69,21 +59,8 @@ def _frame_data(frame: ViewFrame, scale: float) -> dict[str, Any]:
 
 
 def page_data(scene: Scene, model: CandideModel) -> dict[str, Any]:
-    """The JSON object the page embeds (see the module docstring).
-
-    Parameters
-    ----------
-    scene : Scene
-    model : CandideModel
-
-    Returns
-    -------
-    dict
-        ``title``, ``kind``, ``model`` (``fingerprint``, ``v_bar``, ``triangles``, ``shape`` and
-        ``animation``: ``names``, ``ids``, ``columns``), ``image`` (``src``, ``width``,
-        ``height``; None without a photo), ``frame_images`` (a track's video frames: ``src``,
-        ``frame``, the video frame index; each frame's ``image`` indexes them), ``image_size`` (of
-        the shown image, scaled), ``frames``, ``notes``, ``mesh_color``.
+    """The JSON object the page embeds: ``title``, ``kind``, ``model``, ``image``, ``frame_images``,
+    ``image_size``, ``frames``, ``notes``, ``mesh_color``.
     """
     bg = scene.background
     scale = 1.0 if bg is None else bg.scale
@@ -132,17 +109,7 @@ def _script_json(obj: Any) -> str:
 
 
 def render_page(scene: Scene, model: CandideModel) -> str:
-    """The self-contained HTML page of ``scene`` (no network needed to open it).
-
-    Parameters
-    ----------
-    scene : Scene
-    model : CandideModel
-
-    Returns
-    -------
-    str
-    """
+    """The self-contained HTML page of ``scene`` (no network needed to open it)."""
     from html import escape
 
     from candidefit._version import __version__
@@ -154,24 +121,7 @@ def render_page(scene: Scene, model: CandideModel) -> str:
 
 
 def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
-    """Write :func:`render_page` to ``path`` atomically.
-
-    Parameters
-    ----------
-    scene : Scene
-    model : CandideModel
-    path : str or Path
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        The file cannot be written (naming ``path``).
-    """
+    """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot)."""
     from candidefit.util.atomic import write_file
 
     return write_file(path, render_page(scene, model))

@@ -1,18 +1,6 @@
-"""What the viewer shows, read from a ``fit -o`` result JSON or a ``track`` table (CSV or Parquet).
-
-A :class:`Scene` is a sequence of :class:`ViewFrame` (one for a photo's face, one per video
-frame for a track), each with the parameters ``s`` and ``a`` of ``v̂ = v̄ + S·s + A·a`` (Eq. 1),
-the 3×4 projection of the fitted camera to image pixels, the head rotation, ``e_flip`` and the
-reprojection error; plus the photo or the video's first frame as JPEG bytes when it can be read.
-:func:`load_scene` picks the reader by the file's suffix (:data:`READERS`).
-
-A track table is read with its long column names (``yaw_deg``, ``shape:Head height``,
-``animation:AUV11 Jaw drop (AU26/27)``) or the short ones (``yaw_deg``, ``SU0``, ``AUV11``), both
-of :mod:`candidefit.io.tables`; its pose is the head pose's pinhole camera
-(focal length ``scale_or_focal``, principal point at the image centre, as
-:meth:`candidefit.fit.result.FitResult.estimate_head_pose` places it). Rows that are ragged or
-hold a value that is not a number are shown as far as they can be read, and counted in one note
-(with the first one's line); so is a result with NaN units.
+"""What the viewer shows (:class:`Scene` of :class:`ViewFrame`), read from a ``fit -o`` result
+JSON or a ``track`` table (CSV or Parquet, long or short column names) by :func:`load_scene`.
+Unreadable rows are shown as far as they can be read and counted in one note.
 """
 
 from __future__ import annotations
@@ -47,30 +35,10 @@ _JPEG_QUALITY = 85
 
 @dataclass(frozen=True, eq=False)
 class ViewFrame:
-    """One shown state of the face: a photo's face or a video frame.
-
-    Attributes
-    ----------
-    shape, animation : ndarray
-        ``s`` (14) and ``a`` (65) of Eq. 1 (NaN-free; zeros where the table had none).
-    projection : ndarray (3, 4) or None
-        Homogeneous model vertex → image pixel (the fitted camera; for a track the head pose's
-        pinhole camera); None when the frame has no face or no pose.
-    rotation : ndarray (3, 3)
-        Model → camera axes (x right, y down, z forward) of the head pose; ``R_FRONTAL`` when
-        there is none (the face seen from the front).
-    pose_deg : (float, float, float) or None
-        The head pose's yaw, pitch and roll (degrees; None: no pose).
-    e_flip : int or None
-        Triangles turned by more than 90° (None: no face).
-    error_px : float or None
-        Reprojection RMSE of the fit (pixels; None: no face).
-    time_s : float or None
-        The frame's time stamp (None for a photo).
-    label : str
-        ``face 0``, ``frame 12`` ...
-    image : int or None
-        Which of the scene's :attr:`Scene.frame_images` is under the mesh (None: the background).
+    """One shown state of the face (a photo's face or a video frame): ``shape``, ``animation`` (Eq. 1,
+    NaN-free), the 3×4 ``projection`` to image pixels (None without a face or pose), the head's
+    ``rotation`` (``R_FRONTAL`` without one), ``pose_deg``, ``e_flip``, ``error_px``, ``time_s``,
+    ``label`` and which of the scene's frame images is under it (``image``; None: the background).
     """
 
     shape: np.ndarray
@@ -87,23 +55,9 @@ class ViewFrame:
 
 @dataclass(frozen=True, eq=False)
 class Scene:
-    """Everything a viewer page shows.
-
-    Attributes
-    ----------
-    title : str
-        The input's file name, printable (bytes that are not UTF-8 as ``\\xff`` escapes: the page is UTF-8).
-    kind : str
-        ``photo`` or ``track`` (a track has play/pause and a frame slider).
-    frames : tuple of ViewFrame
-    image_size : (int, int) or None
-        ``(width, height)`` of the image the projections map into (None: unknown).
-    background : Background or None
-    notes : tuple of str
-        Why something is missing (no photo found, OpenCV not installed ...).
-    frame_images : FrameImages or None
-        A track's video frames (each :attr:`ViewFrame.image` indexes them); the first one is
-        :attr:`background`.
+    """Everything a viewer page shows: ``title`` (printable), ``kind`` (``photo`` or ``track``),
+    ``frames``, the ``image_size`` the projections map into, the ``background``, ``notes`` (why
+    something is missing) and a track's ``frame_images``.
     """
 
     title: str
@@ -159,9 +113,7 @@ _RESULT_KEYS = ("camera", "shape", "animation", "e_flip", "reprojection_rmse_px"
 
 
 def _image_entry(path: Path, doc: Mapping, image: int) -> Mapping:
-    """Photo ``image`` of ``candidefit fit --json``'s output for several photos
-    (``{"images": [...]}``, one object per photo as ``NAME.json``); ``doc`` itself otherwise
-    (then only ``image`` 0 or -1 exists)."""
+    """Photo ``image`` of ``fit --json``'s output for several photos; ``doc`` itself otherwise."""
     entries = doc.get("images") if "images" in doc and "faces" not in doc and "camera" not in doc else [doc]
     if not isinstance(entries, list) or not entries:
         raise InputError("the file holds no photo's result ('images' is empty or not a list)", path)
@@ -178,32 +130,10 @@ def _image_entry(path: Path, doc: Mapping, image: int) -> Mapping:
 
 def read_result(path: str | Path, model: CandideModel, face: int = 0,
                 background: str | Path | None = None, image: int = 0) -> Scene:
-    """The scene of face ``face`` of a ``candidefit fit -o`` result (``NAME.json``), of a
-    :meth:`~candidefit.fit.result.FitResult.to_dict` JSON, or of photo ``image`` of ``candidefit
-    fit --json``'s output for several photos (``{"images": [...]}``).
-
-    Parameters
-    ----------
-    path : str or Path
-    model : CandideModel
-        The model the result was fitted with.
-    face : int
-        Which face of the file's ``faces``.
-    background : str or Path, optional
-        The photo (default: the file's ``image``, as given or beside the JSON).
-    image : int
-        Which photo of an ``images`` list (negative: from the end).
-
-    Returns
-    -------
-    Scene
-
-    Raises
-    ------
-    InputError
-        Not JSON, not a candidefit result (naming the missing key), a face or an image out of
-        range (``param`` ``face``, ``image``), a photo that was not fitted, or a result of another
-        model (naming ``path``).
+    """The scene of face ``face`` of a ``fit -o`` result, a ``FitResult.to_dict`` JSON, or photo
+    ``image`` of ``fit --json``'s output for several photos, shown over ``background`` (default: the
+    file's ``image``). InputError for a file that is no candidefit result, a face or image out of
+    range (``param``), or a result of another model.
     """
     from candidefit.fit.result import FitResult
     from candidefit.util.jsonable import parse_json
@@ -279,9 +209,9 @@ _TRACK_COLUMNS = {"frame": "frame", "time_s": "time_s", "face_found": "face_foun
 
 
 def _column_indices(header: Sequence[str], model: CandideModel, path: Path) -> dict[str, int]:
-    """The header's index of each quantity read (:data:`_TRACK_COLUMNS`; ``s{k}``, ``a{k}``: the
-    units), for the long or the short column names (:func:`candidefit.io.tables.check_columns`,
-    which raises naming the missing columns)."""
+    """The header's index of each quantity read (:data:`_TRACK_COLUMNS`; ``s{k}``, ``a{k}``), long or
+    short names (InputError naming the missing ones).
+    """
     from candidefit.io.tables import check_columns, current_header, long_columns, short_column_names
 
     header = current_header(header)  # (an older short table's pose_R* names)
@@ -395,30 +325,9 @@ def _broken_rows_note(broken: Sequence[int], n_rows: int, where: str) -> str:
 
 
 def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
-    """The scene of a ``candidefit track`` table (``NAME_track.csv`` or ``NAME_track.parquet``),
-    one frame per row.
-
-    Parameters
-    ----------
-    path : str or Path
-        The CSV or Parquet table (pyarrow reads the latter), with the long or the short column names.
-    model : CandideModel
-        The model the video was tracked with (its unit names are the table's columns).
-    background : str or Path, optional
-        A photo or video whose (first) frame is shown under the mesh (default: the manifest's
-        ``video``, ``NAME_track.json`` beside the table).
-
-    Returns
-    -------
-    Scene
-        Its notes say how many rows are ragged or hold a value that is not a number (and the
-        first one's line), and when no row has a face with a head pose.
-
-    Raises
-    ------
-    InputError
-        Not a CSV or Parquet table (pyarrow not installed for the latter), missing columns
-        (naming them: a table of another model lacks its units), or no frame rows (naming ``path``).
+    """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
+    ``background`` (default the manifest's ``video``). InputError for another format, missing
+    columns (a table of another model) or no frame rows.
     """
     path = Path(path)
     parquet = path.suffix.lower() == ".parquet"
@@ -457,9 +366,7 @@ def _track_images(path: str | Path, numbers: Sequence[float | None]) -> FrameIma
 
 
 def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str]]:
-    """The video of a track table, named by the manifest beside it (``X_track.csv`` →
-    ``X_track.json``; ``X_track.partial.csv`` → ``X_track.partial.json``), whose
-    ``model_fingerprint`` (when it has one) must be ``model``'s."""
+    """The video a track table's manifest names (its ``model_fingerprint`` must be ``model``'s)."""
     manifest = path.with_suffix(".json")
     if not manifest.is_file():
         return None, [f"no manifest {manifest.name} beside the table: no video frame shown"]
@@ -481,22 +388,8 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
 # --- the background ---------------------------------------------------------------------------
 
 def read_background(path: str | Path) -> Background:
-    """The photo at ``path``, or the first frame of a video (by its name,
-    :data:`candidefit.photo.imaging.VIDEO_SUFFIXES`; any other file is read as a photo), as a JPEG
-    of at most :data:`MAX_BACKGROUND_SIDE` pixels on its longer side.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    Background
-
-    Raises
-    ------
-    InputError
-        The file cannot be read as a photo or video, or OpenCV is not installed.
+    """The photo at ``path`` (or a video's first frame) as a JPEG of at most
+    :data:`MAX_BACKGROUND_SIDE` pixels; InputError when it cannot be read or OpenCV is missing.
     """
     from candidefit.photo.imaging import iter_video_frames, read_image
 
@@ -546,28 +439,9 @@ READERS: dict[str, Callable[..., Scene]] = {
 
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
                background: str | Path | None = None, image: int = 0) -> Scene:
-    """The scene of a result JSON or a track CSV (by suffix, :data:`READERS`).
-
-    Parameters
-    ----------
-    path : str or Path
-    model : CandideModel
-    face : int
-        Which face of a photo result.
-    image : int
-        Which photo of a result of several photos (``candidefit fit --json``'s ``images``).
-    background : str or Path, optional
-        A photo or video to show under the mesh instead of the one the input names (one
-        given here that cannot be read is an error; a missing default is a note).
-
-    Returns
-    -------
-    Scene
-
-    Raises
-    ------
-    InputError
-        An unknown suffix, or what the reader raises (naming ``path``).
+    """The scene of a result JSON or a track table, by suffix (:data:`READERS`); ``face``, ``image``
+    and ``background`` as for :func:`read_result` (a ``background`` given that cannot be read is an
+    error, a missing default a note).
     """
     path = Path(path)
     reader = READERS.get(path.suffix.lower())

@@ -1,8 +1,6 @@
-"""Serve one page on 127.0.0.1 until interrupted (``candidefit view --serve``).
-
-Only requests addressed to the server itself are answered: a ``Host`` header other than
-``127.0.0.1:PORT``, ``localhost:PORT`` or ``[::1]:PORT`` is refused with 421 (a page of another
-site whose name was rebound to 127.0.0.1, "DNS rebinding", cannot read the page)."""
+"""Serve one page on 127.0.0.1 until interrupted (``view --serve``); a ``Host`` other than the
+server's own is refused with 421 (DNS rebinding).
+"""
 
 from __future__ import annotations
 
@@ -49,24 +47,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
 
 
 class PageServer:
-    """An HTTP server of one page on ``127.0.0.1`` (a free port unless ``port`` is given).
-
-    Parameters
-    ----------
-    html : str
-        The page.
-    port : int
-        0: a free port, chosen by the system.
-
-    Attributes
-    ----------
-    url : str
-        ``http://127.0.0.1:PORT/``.
-
-    Raises
-    ------
-    InputError
-        The port is in use or may not be used (``param`` ``port``).
+    """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one);
+    InputError (``param='port'``) when the port cannot be used.
     """
 
     def __init__(self, html: str, port: int = 0):
@@ -113,23 +95,8 @@ class PageServer:
 
 def serve_page(html: str, port: int = 0, ready: Callable[[str], None] | None = None,
                stop: threading.Event | None = None) -> None:
-    """Serve ``html`` on 127.0.0.1 until Ctrl-C (KeyboardInterrupt, which propagates after the
-    port is released) or until ``stop`` is set.
-
-    Parameters
-    ----------
-    html : str
-    port : int
-        0: a free port.
-    ready : callable, optional
-        Called with the URL once the server listens.
-    stop : threading.Event, optional
-        Set from another thread to stop serving.
-
-    Raises
-    ------
-    InputError
-        The port is in use (:class:`PageServer`).
+    """Serve ``html`` on 127.0.0.1 until Ctrl-C (re-raised once the port is released) or ``stop`` is
+    set; ``ready(url)`` once it listens.
     """
     with PageServer(html, port) as server:
         if ready is not None:
