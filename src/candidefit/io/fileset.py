@@ -54,11 +54,8 @@ def _sha256(path: Path) -> tuple[int, str]:
 
 
 def listed_files(manifest: str | Path) -> list[str]:
-    """File names (in the manifest's folder) a JSON manifest written by :class:`FileSet` lists.
-
-    Reads ``outputs.files[*].name``; an older manifest's ``outputs`` paths (``overlay``,
-    ``meshes``, ``table``, ``video``) are read by their base names. A missing or unreadable
-    manifest lists nothing.
+    """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``, or an
+    older manifest's ``outputs`` paths); nothing for a missing or unreadable manifest.
     """
     try:
         d = json.loads(Path(manifest).read_text(encoding="utf-8"))
@@ -79,37 +76,13 @@ def listed_files(manifest: str | Path) -> list[str]:
 
 
 class FileSet:
-    """The files of one result (one input), written under temporary names and committed together.
-
-    Protocol (what a reader may rely on):
-
-    1. every file is first written to a temporary name ``.candidefit-tmp-PID-*`` in the target
-       folder (files of that name are never results);
-    2. the commit, under an exclusive ``flock`` of the folder and with SIGINT/SIGTERM held
-       back, removes the previous manifest, renames every file onto its name, renames the new
-       JSON manifest onto its name (**last**: the commit point), then removes the files the
-       previous manifest(s) listed that the new one does not (stale files);
-    3. the manifest lists its files (``outputs.files``: ``name``, ``bytes``, ``sha256``); a
-       file no manifest lists is not part of a result.
-
-    So at any moment a manifest's listed files exist and are complete, and an interrupted or
-    failed run leaves the previous set as it was (or, killed inside the few renames of a
-    commit, no manifest for that input). Two runs writing the same set into one folder commit
-    one after the other; the manifest then present lists exactly its own run's files.
-
-    Parameters
-    ----------
-    folder : str or Path
-        The output folder (must exist).
-    manifest : str
-        File name of the JSON manifest (``NAME.json``).
-    owned : callable, optional
-        ``owned(name) -> bool``: which names listed by an earlier manifest this set may remove
-        as stale (a guard against a hand-edited manifest naming other files).
-    previous : sequence of str
-        Further manifests whose sets this commit replaces (removed with their listed files).
-
-    Use as a context manager: temporary files not committed are removed on leaving.
+    """The files of one result, written under temporary names ``.candidefit-tmp-PID-*`` in ``folder``
+    and committed together (docs/guide.md): under a ``flock`` of the folder with SIGINT/SIGTERM
+    held back, the files are renamed onto their names, then the JSON ``manifest`` (the commit
+    point), then the stale files of the previous manifest(s) (``previous`` too; only names
+    ``owned(name)`` allows) are removed. A manifest's listed files therefore exist and are complete;
+    a failed run leaves the previous set as it was. A context manager: what is not committed is
+    removed on leaving.
     """
 
     def __init__(self, folder: str | Path, manifest: str, owned: Callable[[str], bool] | None = None,
@@ -159,14 +132,8 @@ class FileSet:
         return out
 
     def commit(self, document: dict) -> Path:
-        """Write ``document`` (which should list :meth:`listing` in ``outputs.files``) as the
-        manifest and commit the set (protocol above). Returns the manifest's path.
-
-        Raises
-        ------
-        InputError
-            A file cannot be written; the previous set then stays (a rename failing inside
-            the commit, which a full disk cannot cause, would leave no manifest).
+        """Write ``document`` (listing :meth:`listing` in ``outputs.files``) as the manifest and commit
+        the set; the manifest's path. InputError when a file cannot be written (the previous set stays).
         """
         target = self.folder / self.manifest
         try:

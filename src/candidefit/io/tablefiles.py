@@ -1,7 +1,5 @@
-"""Writing tables of rows (dicts keyed by column name): CSV always, Parquet beside it when
-pyarrow imports. The track table, its short form and the OpenFace export are written by these
-(:mod:`candidefit.photo.tracking`); the cells are as :func:`candidefit.photo.rows.frame_row`
-makes them (None or NaN: an empty CSV cell).
+"""Writing tables of rows (dicts keyed by column name): CSV always, Parquet beside it when pyarrow
+imports (None or NaN: an empty CSV cell).
 """
 
 from __future__ import annotations
@@ -64,14 +62,8 @@ def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Pa
 
 
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
-    """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports).
-
-    Each file is written atomically (:func:`candidefit.util.atomic.atomic_path`).
-
-    Returns
-    -------
-    list of Path
-        The files written.
+    """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports), each
+    atomically; the files written.
     """
     path = write_file(path, csv_text(rows, columns))
     written = [path]

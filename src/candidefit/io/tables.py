@@ -1,12 +1,5 @@
-"""Column names of the per-frame track table: long (the default file), short (stable ids such as
-``yaw_deg``, ``SU0``, ``AUV11``, ``FAP3``) and an OpenFace-style view (``AUxx_r``).
-
-The long names are those of ``*.csv`` written by :func:`candidefit.photo.tracking.track_video`
-(``yaw_deg``, ``shape:Head height``, ``animation:AUV11 Jaw drop (AU26/27)``); the short table
-carries the same values under :func:`short_column_names`; the OpenFace view
-(:func:`openface_columns`, :func:`openface_row`) recomputes the pose in OpenFace's convention and
-takes the action-unit intensities from the units whose names cite FACS action units
-(:func:`action_units_of`, :func:`action_unit_map`). See ``docs/formats.md``.
+"""Column names of the per-frame track table (docs/formats.md): long (the default file), short
+(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``) and an OpenFace-style view (``AUxx_r``).
 """
 
 from __future__ import annotations
@@ -81,56 +74,24 @@ _AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
 
 
 def long_columns(model: CandideModel) -> list[str]:
-    """Column names of the long (default) per-frame table, in order.
-
-    Parameters
-    ----------
-    model : CandideModel
-
-    Returns
-    -------
-    list of str
-        :data:`BASE_COLUMNS`, then ``shape:<name>`` per shape unit, ``animation:<name>`` per
-        animation unit (file order).
+    """Column names of the long (default) table: :data:`BASE_COLUMNS`, then ``shape:<name>`` and
+    ``animation:<name>`` per unit, in file order.
     """
     return (list(BASE_COLUMNS) + [f"shape:{n}" for n in model.shape_unit_names]
             + [f"animation:{n}" for n in model.animation_unit_names])
 
 
 def shape_unit_short_ids(model: CandideModel) -> tuple[str, ...]:
-    """Short ids of the shape units: ``SU0`` … ``SU13``, numbered in file order (CANDIDE-3's
-    shape units carry no number of their own, unlike ``AUV``/``FAP`` animation units).
-
-    Parameters
-    ----------
-    model : CandideModel
-
-    Returns
-    -------
-    tuple of str
+    """Short ids of the shape units, ``SU0`` … ``SU13`` in file order (they carry no number of their
+    own).
     """
     return tuple(f"SU{k}" for k in range(model.n_shape_units))
 
 
 def short_column_names(model: CandideModel) -> dict[str, str]:
-    """Long column name -> short column name, for every column of :func:`long_columns` (in order).
-
-    Base columns: unchanged (``yaw_deg``, ``tx`` …; :data:`SHORT_BASE_COLUMNS` is empty);
-    shape units: :func:`shape_unit_short_ids`; animation units: the model's short ids
-    (``AUV11``, ``FAP3``, :attr:`CandideModel.animation_unit_ids`).
-
-    Parameters
-    ----------
-    model : CandideModel
-
-    Returns
-    -------
-    dict of str to str
-
-    Raises
-    ------
-    InputError
-        Two units of ``model`` share a short id (the short table would lose a column).
+    """Long column name → short, for every column of :func:`long_columns` (base columns unchanged,
+    shape units :func:`shape_unit_short_ids`, animation units the model's ids); InputError when two
+    units share a short id.
     """
     names = {c: SHORT_BASE_COLUMNS.get(c, c) for c in BASE_COLUMNS}
     names.update({f"shape:{n}": s for n, s in zip(model.shape_unit_names, shape_unit_short_ids(model), strict=True)})
@@ -149,54 +110,25 @@ def short_columns(model: CandideModel) -> list[str]:
 
 
 def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
-    """A row of the long table under its short column names.
-
-    Parameters
-    ----------
-    row : mapping
-        A row keyed by long column names (:func:`candidefit.photo.rows.frame_row`).
-    names : mapping
-        :func:`short_column_names` of the row's model.
-
-    Returns
-    -------
-    dict
-        The same values, keyed by the short names (in the order of ``names``).
+    """A row keyed by long names as the same values keyed by the short ``names``
+    (:func:`short_column_names`), in their order.
     """
     return {short: row.get(long) for long, short in names.items()}
 
 
 def short_table(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> tuple[list[dict], list[str]]:
-    """The rows of a long table under the short names, and the short columns.
-
-    Parameters
-    ----------
-    model : CandideModel
-    rows : sequence of mapping
-        Keyed by long column names.
-
-    Returns
-    -------
-    rows : list of dict
-    columns : list of str
-    """
+    """The rows of a long table under the short names, and the short columns."""
     names = short_column_names(model)
     return [shorten_row(r, names) for r in rows], list(names.values())
 
 
 def action_units_of(name: str) -> tuple[int, ...]:
-    """FACS action units a unit's name cites: ``"AUV11 Jaw drop (AU26/27)"`` -> ``(26, 27)``,
-    ``"AUV3 Brow lowerer (AU4)"`` -> ``(4,)``, a name without ``(AU…)`` -> ``()``.
+    """FACS action units a unit's name cites, in the order written, without repeats.
 
-    Parameters
-    ----------
-    name : str
-        A unit name.
-
-    Returns
-    -------
-    tuple of int
-        In the order written, without repeats.
+    >>> action_units_of("AUV11 Jaw drop (AU26/27)"), action_units_of("AUV3 Brow lowerer (AU4)")
+    ((26, 27), (4,))
+    >>> action_units_of("Head height")
+    ()
     """
     found: list[int] = []
     for group in _AU_GROUP.findall(name):
@@ -208,20 +140,9 @@ def action_units_of(name: str) -> tuple[int, ...]:
 
 
 def action_unit_map(model: CandideModel) -> dict[int, tuple[int, ...]]:
-    """FACS action unit -> indices of the animation units citing it (:func:`action_units_of`).
-
-    The rule of the OpenFace view: a unit citing several AUs gives its value to each of them
-    (``AUV6 Eyes closed (AU42/43/44/45)`` fills ``AU42_r`` … ``AU45_r``); an AU cited by several
-    units is the sum of their values (Eq. 1 is linear in the units).
-
-    Parameters
-    ----------
-    model : CandideModel
-
-    Returns
-    -------
-    dict of int to tuple of int
-        Sorted by AU number; the unit indices in file order.
+    """FACS action unit → indices of the animation units citing it, sorted by AU: a unit citing
+    several AUs gives its value to each, an AU cited by several units is their sum (Eq. 1 is
+    linear).
     """
     by_au: dict[int, list[int]] = {}
     for k, name in enumerate(model.animation_unit_names):
@@ -245,30 +166,11 @@ def _number(value: Any) -> float:
 
 def openface_row(model: CandideModel, row: Mapping[str, Any],
                  au_map: Mapping[int, Sequence[int]] | None = None) -> dict[str, Any]:
-    """One row of the OpenFace view of a row of the long table.
-
-    ``frame`` is 1-based as OpenFace's (the long table's ``frame`` + 1), ``face_id`` 0 (one face
-    is tracked), ``success`` 1 where a face was found, ``confidence`` the detector's score (NaN
-    where the landmarks were tracked in a box). ``pose_R*`` are OpenFace's: radians, the Euler
-    angles ``R = R_x R_y R_z`` of the head's rotation in the OpenCV camera frame (x right, y down,
-    z forward) with a frontal face at 0, i.e. of ``R_cam @ R_FRONTAL`` (``R_cam`` from the row's yaw/pitch/roll,
-    :func:`candidefit.geometry.rotations.rotation_from_euler`; at ``pose_Ry = ±π/2`` ``pose_Rz``
-    is 0, the rest in ``pose_Rx``). ``pose_T*`` are the camera's
-    translation as is (not millimetres). ``AUxx_r`` are the animation parameters of
-    :func:`action_unit_map`, not rescaled to OpenFace's 0-5 (docs/formats.md).
-
-    Parameters
-    ----------
-    model : CandideModel
-    row : mapping
-        Keyed by long column names (:func:`long_columns`).
-    au_map : mapping, optional
-        :func:`action_unit_map` of ``model`` (computed when not given).
-
-    Returns
-    -------
-    dict
-        Keyed by :func:`openface_columns`; NaN pose and AU values where no face was found.
+    """One row of the OpenFace view (:func:`openface_columns`) of a long-table ``row``: ``frame``
+    1-based, ``face_id`` 0, ``success``, ``confidence``; ``pose_R*`` OpenFace's Euler angles
+    (radians, ``R = R_x R_y R_z`` of ``R_cam @ R_FRONTAL`` in the OpenCV camera frame), ``pose_T*``
+    the camera translation as is, ``AUxx_r`` the units of :func:`action_unit_map` (not rescaled;
+    docs/formats.md); NaN without a face.
     """
     au_map = action_unit_map(model) if au_map is None else au_map
     found = str(row.get("face_found")).lower() in ("true", "1", "1.0")
@@ -304,20 +206,8 @@ def current_header(header: Sequence[str]) -> list[str]:
 
 
 def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, list[str]]:
-    """Which naming a table's header follows and the columns it lacks.
-
-    Parameters
-    ----------
-    columns : sequence of str
-        The header.
-    model : CandideModel
-
-    Returns
-    -------
-    naming : str
-        ``'long'`` or ``'short'``: the naming with fewer missing columns (long on a tie).
-    missing : list of str
-        Its columns not in ``columns``, in table order.
+    """The naming a header follows (``'long'`` or ``'short'``, fewer missing; long on a tie) and its
+    columns not in ``columns``, in table order.
     """
     have = set(columns)
     long_missing = [c for c in long_columns(model) if c not in have]
@@ -328,25 +218,8 @@ def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, l
 
 
 def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path | None = None) -> str:
-    """Check a table's header against ``model``'s long or short columns.
-
-    Parameters
-    ----------
-    columns : sequence of str
-        The header.
-    model : CandideModel
-    path : str or Path, optional
-        The table file, named in the error.
-
-    Returns
-    -------
-    str
-        ``'long'`` or ``'short'``.
-
-    Raises
-    ------
-    InputError
-        One line naming the file and the missing columns (the first five and how many).
+    """The naming (``'long'`` or ``'short'``) of a table's header; InputError naming ``path`` and the
+    missing columns (the first five and how many) when it has neither.
     """
     naming, missing = missing_columns(columns, model)
     if missing:
@@ -378,26 +251,9 @@ def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
 
 
 def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
-    """Read a track table CSV (``NAME_track.csv``, long or short column names) back into rows
-    keyed by the long names, valued as :func:`candidefit.photo.rows.frame_row` makes them
-    (NaN for empty cells, ``e_flip`` None where no face was found).
-
-    Parameters
-    ----------
-    path : str or Path
-    model : CandideModel
-        The model tracked with (the header must have its columns).
-
-    Returns
-    -------
-    list of dict
-
-    Raises
-    ------
-    InputError
-        One line naming the file (and line): not a regular file or too large, not UTF-8, no
-        header, missing columns (:func:`check_columns`: a table of another model), a row of the
-        wrong length or a bad value.
+    """Read a track table CSV (long or short names) back into rows keyed by the long names, valued as
+    :func:`candidefit.photo.rows.frame_row` makes them; InputError naming the file (and line) for
+    anything malformed or of another model.
     """
     path = Path(path)
     data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")

@@ -1,18 +1,7 @@
-"""File-system helpers shared by every writer and reader.
-
-- Temporary files are named ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` (:data:`TMP_PREFIX`, ASCII,
-  the writing process's id): :func:`remove_stale_temp_files` removes those of processes that
-  no longer run (a run killed with SIGKILL), never those of a running process.
-- :func:`atomic_path` writes one file atomically, :func:`write_file` too, a failure being one
-  :class:`~candidefit.errors.InputError` ``PATH: cannot write: REASON``; :class:`FileSet` writes the files of one
-  result and commits them together, its JSON manifest last (the protocol is in
-  :class:`FileSet`).
-- (Reading user-given input files safely is :mod:`candidefit.util.files`'s job.)
-- :func:`opencv_path` gives OpenCV a path it can take: OpenCV crashes (SIGSEGV) on a ``str``
-  holding undecodable bytes (``os.fsdecode`` surrogates), so such paths go through an ASCII
-  symbolic link in a temporary folder.
-- :func:`signals_raise` turns SIGTERM into an exception like SIGINT's, so that every context
-  manager cleans up; :func:`signals_deferred` holds SIGINT/SIGTERM back during a commit.
+"""Writing files atomically: temporary files ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX``
+(:data:`TMP_PREFIX`; :func:`remove_stale_temp_files` removes those of ended processes),
+:func:`atomic_path` and :func:`write_file` (a failure is one InputError
+``PATH: cannot write: REASON``).
 """
 
 from __future__ import annotations
@@ -49,10 +38,8 @@ _TMP_NAME = re.compile(re.escape(TMP_PREFIX) + r"(\d+)-")
 
 
 def temp_path(folder: str | Path, suffix: str = "") -> Path:
-    """Create an empty temporary file ``FOLDER/.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` and return it.
-
-    The name is ASCII whatever the folder's name (only ``suffix`` is kept from the target, so
-    writers that look at the extension, OpenCV and trimesh, pick the right format).
+    """Create an empty temporary file ``FOLDER/.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` (an ASCII name
+    keeping only ``suffix``) and return it.
     """
     if suffix and not suffix.isascii():
         suffix = ""
@@ -86,11 +73,8 @@ def _publishable(tmp: str | Path) -> None:
 
 @contextmanager
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success rename it onto ``path``.
-
-    An exception (or an interrupted run, see :func:`signals_raise`) leaves no half-written file
-    at ``path`` and removes the temporary file. The temporary name keeps ``path``'s suffix
-    (or ``suffix``).
+    """Yield a temporary path beside ``path`` (with its suffix, or ``suffix``); renamed onto ``path``
+    on success, removed on an exception or interruption.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -115,11 +99,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically, as UTF-8.
-
-    A name in ``text`` that is not UTF-8 (``os.fsdecode``'s surrogate escapes: a file or folder
-    name a report or table quotes) is written as :func:`candidefit.util.paths.shown_path` prints
-    it, with ``\\xff`` escapes, instead of failing with ``UnicodeEncodeError``.
+    """Write ``text`` to ``path`` atomically as UTF-8 (undecodable names escaped as
+    :func:`candidefit.util.paths.shown_path` prints them).
     """
     return atomic_write_bytes(path, shown_path(text).encode("utf-8"))
 
@@ -127,39 +108,16 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def cannot_write(path: str | Path, exc: OSError) -> InputError:
     """The one error of a file that cannot be written: ``PATH: cannot write: REASON``.
 
-    Parameters
-    ----------
-    path : str or Path
-        The file (named by the error's ``path``).
-    exc : OSError
-        Why (its ``strerror``, else its text).
-
-    Returns
-    -------
-    InputError
+    >>> str(cannot_write("out/a.png", PermissionError(13, "Permission denied")))
+    'out/a.png: cannot write: Permission denied'
     """
     return InputError(f"cannot write: {exc.strerror or exc}", path)
 
 
 def write_file(path: str | Path, data: bytes | str | Callable[[Path], object]) -> Path:
-    """Write ``data`` to ``path`` atomically (:func:`atomic_path`; missing folders are made).
-
-    Parameters
-    ----------
-    path : str or Path
-    data : bytes, str or callable(Path)
-        The bytes, UTF-8 text, or a function that writes the file at the path it is given (a
-        temporary file beside ``path``; e.g. an encoder that takes only a file name).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        ``PATH: cannot write: REASON`` (:func:`cannot_write`) when the file system refuses.
+    """Write ``data`` (bytes, UTF-8 text, or a function that writes the file at the temporary path it
+    is given) to ``path`` atomically, making missing folders; returns ``path``; InputError
+    (:func:`cannot_write`) when the file system refuses.
     """
     path = Path(path)
     try:
@@ -186,16 +144,7 @@ def _pid_running(pid: int) -> bool:
 
 
 def remove_stale_temp_files(folder: str | Path) -> list[Path]:
-    """Remove the temporary files of earlier runs into ``folder`` whose process has ended.
-
-    Only files named ``.candidefit-tmp-PID-*`` are touched, and only when no process ``PID``
-    runs (a concurrent run's files stay).
-
-    Returns
-    -------
-    list of Path
-        The files removed.
-    """
+    """Remove (and return) the temporary files in ``folder`` whose process ``PID`` no longer runs."""
     removed: list[Path] = []
     try:
         names = os.listdir(folder)

@@ -1,33 +1,6 @@
-"""Reading user-given input files safely: regular files only, bounded in size, never blocking.
-
-A path a user gives may name something that is not a file: a directory, a FIFO (``mkfifo``;
-opening it for reading waits for a writer forever), a character device (``/dev/zero`` never
-ends, ``/dev/tty`` waits for typing), a socket; or a regular file far larger than any input
-candidefit reads. :func:`read_regular_file` refuses all of these with one
-:class:`~candidefit.errors.InputError` naming the file, *before* reading a byte:
-
-1. ``os.stat`` the path (following symbolic links) and refuse anything but a regular file, or a
-   size above the limit;
-2. open it with ``O_NONBLOCK`` (so that a FIFO swapped in after the check cannot block the
-   open) and ``fstat`` the open descriptor again (so that what is read is what was checked);
-3. read at most ``max_bytes + 1`` bytes (a file that grew past the limit is refused too).
-
-:func:`check_regular_file` does steps 1 only, for readers that must hand a *path* to another
-library (OpenCV's ``imread`` and ``VideoCapture``, dlib).
-
-The limits used by candidefit's own readers:
-
-========================  =====================  =======================================
-input                     limit                  constant
-========================  =====================  =======================================
-landmark/scheme/MUCT CSV  16 MiB                 :data:`LANDMARK_MAX_BYTES`
-``.wfm`` model files      16 MiB                 :data:`MODEL_MAX_BYTES`
-images                    8 bytes per pixel of   :func:`candidefit.photo.imaging.read_image`
-                          ``--max-pixels``
-videos                    none (a path check)    :func:`candidefit.photo.imaging.iter_video_frames`
-========================  =====================  =======================================
-
-(The shipped CANDIDE-3 model is 46 kB; a 68-point ``.pts`` file is about 1 kB.)
+"""Reading user-given input files safely: regular files only, bounded in size, never blocking (a
+FIFO, a device, a folder are refused before a byte is read; how and the limits:
+docs/research/robustness.md).
 """
 
 from __future__ import annotations
@@ -95,30 +68,9 @@ def _os_error(exc: OSError, path: Path, what: str) -> InputError:
 
 
 def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Path:
-    """Refuse ``path`` unless it names an existing regular file of at most ``max_bytes``.
-
-    For readers that pass the path on to another library; between this check and that
-    library's ``open`` the file could still be replaced (use :func:`read_regular_file` where
-    the bytes can be read here).
-
-    Parameters
-    ----------
-    path : str or Path
-    max_bytes : int or None
-        Size limit in bytes (None: no limit).
-    what : str
-        What the file should be, for the message (``'landmark'``, ``'model'``, ``'video'``).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        Naming the file: missing, not readable, a directory, FIFO, socket or device, or larger
-        than ``max_bytes``.
+    """Refuse (InputError naming the file) ``path`` unless it is an existing regular file of at most
+    ``max_bytes`` (None: no limit); for readers that hand the path on to another library; returns
+    ``path``. ``what`` names the file's kind in the message.
     """
     path = Path(path)
     try:
@@ -132,29 +84,8 @@ def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Pa
 
 
 def read_regular_file(path: str | Path, max_bytes: int | None, what: str) -> bytes:
-    """The bytes of a regular file of at most ``max_bytes`` bytes, never blocking.
-
-    ``os.stat`` first (a directory, FIFO, socket or device is refused before it is opened),
-    then ``open`` with ``O_NONBLOCK``, ``fstat`` of the descriptor (what is read is what was
-    checked), and a read of at most ``max_bytes + 1`` bytes.
-
-    Parameters
-    ----------
-    path : str or Path
-    max_bytes : int or None
-        Size limit in bytes (e.g. :data:`LANDMARK_MAX_BYTES`; None: no limit).
-    what : str
-        What the file should be, for the message (``'landmark'``, ``'model'``).
-
-    Returns
-    -------
-    bytes
-
-    Raises
-    ------
-    InputError
-        Naming the file: missing, not readable, not a regular file (directory, FIFO, socket,
-        character or block device), or larger than ``max_bytes``.
+    """The bytes of a regular file of at most ``max_bytes`` (None: no limit), never blocking (stat,
+    open with ``O_NONBLOCK``, fstat, bounded read); InputError naming the file otherwise.
     """
     path = check_regular_file(path, max_bytes, what)
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \

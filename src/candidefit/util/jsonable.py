@@ -16,19 +16,11 @@ __all__ = ["to_jsonable", "parse_json"]
 
 
 def to_jsonable(x: Any) -> Any:
-    """``x`` with NumPy values turned into plain Python ones, ready for ``json.dumps(allow_nan=False)``.
+    """``x`` (nested to any depth) with NumPy values as plain Python ones, non-finite floats as None,
+    tuples and arrays as lists, ready for ``json.dumps(allow_nan=False)``.
 
-    Parameters
-    ----------
-    x : object
-        A value, or dicts / lists / tuples of values, nested to any depth.
-
-    Returns
-    -------
-    object
-        Mappings become dicts with ``str`` keys, tuples and arrays become lists, NumPy
-        scalars become ``int`` / ``float`` / ``bool``, and non-finite floats (NaN, ±inf)
-        become None. Anything else is returned as it is.
+    >>> to_jsonable({"a": np.float64(1.5), "b": (np.int64(2), float("nan"))})
+    {'a': 1.5, 'b': [2, None]}
     """
     if isinstance(x, dict):
         return {str(k): to_jsonable(v) for k, v in x.items()}
@@ -47,25 +39,8 @@ def to_jsonable(x: Any) -> Any:
 
 
 def parse_json(text: str, path: str | Path | None, what: str) -> Any:
-    """The JSON document ``text`` (of the file ``path``), or one :class:`InputError` naming the file.
-
-    Parameters
-    ----------
-    text : str
-    path : str or Path, optional
-    what : str
-        What the file should be (``a landmark file``, ``a fit result``), for the message of a
-        document nested deeper than Python's parser goes (``'[' * 100000``).
-
-    Returns
-    -------
-    object
-
-    Raises
-    ------
-    InputError
-        ``invalid JSON: ...`` (with the line of a syntax error), an integer of more digits than
-        Python converts, or ``JSON nested too deeply for WHAT``.
+    """The JSON document ``text`` of the file ``path``, or one InputError naming the file (a syntax
+    error with its line, a too long integer, nesting too deep for ``what``).
     """
     try:
         return json.loads(text)

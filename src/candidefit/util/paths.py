@@ -22,17 +22,8 @@ def shared_dir() -> Path:
 
 
 def stored_path(path: str | Path) -> str:
-    """The path to record in a result file: absolute (``..`` resolved, symbolic links kept) when it
-    names an existing file, so that the file is found again from another folder; else as given
-    (a camera, a URL).
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    str
+    """The path to record in a result file: absolute (symbolic links kept) when it names an existing
+    file, else as given (a camera, a URL).
     """
     p = Path(path)
     try:
@@ -59,13 +50,8 @@ def _opencv_safe(s: str) -> bool:
 
 @contextmanager
 def opencv_path(path: str | Path) -> Iterator[str]:
-    """A path string for OpenCV's file functions (VideoCapture, VideoWriter) naming ``path``.
-
-    OpenCV converts a ``str`` argument to UTF-8 and crashes (SIGSEGV) on one holding
-    undecodable bytes, as ``os.fsdecode`` makes for non-UTF-8 file names. Such a path is
-    reached through an ASCII symbolic link in a new temporary folder, removed afterwards:
-    a link to the parent folder when the file name itself is safe (so a file OpenCV creates
-    lands in the right folder), else a link to the file.
+    """A path string OpenCV can take for ``path`` (it crashes on undecodable bytes): such a path is
+    reached through an ASCII symbolic link in a temporary folder, removed afterwards.
     """
     s = os.fspath(path)
     if _opencv_safe(s):
@@ -90,15 +76,8 @@ def opencv_path(path: str | Path) -> Iterator[str]:
 
 @contextmanager
 def output_folder(path: str | Path | None) -> Iterator[None]:
-    """Run the block, then remove the folders of ``path`` (the folder itself and the parents it
-    needed) that did not exist before and are still empty: a command that fails before it
-    writes anything leaves no empty output folder behind (the folders are created on the way,
-    by the check that they can be written into).
-
-    Parameters
-    ----------
-    path : str or Path or None
-        The output folder (None: nothing to do).
+    """Run the block, then remove the folders of ``path`` (None: nothing) that it created and that are
+    still empty: a command that fails before writing leaves no empty output folder.
     """
     missing: list[Path] = []
     if path is not None:

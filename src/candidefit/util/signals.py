@@ -29,11 +29,9 @@ class Interrupted(KeyboardInterrupt):
 
 
 class _RaisingHandler:
-    """The SIGINT/SIGTERM handler of :func:`signals_raise`: raises :class:`Interrupted`, or,
-    inside :func:`signals_deferred`, records the signal to raise on leaving it. (Blocking the
-    signals with ``pthread_sigmask`` alone is not enough: the kernel may deliver a process's
-    signal to another thread, e.g. a BLAS worker, and Python then runs the handler in the
-    main thread all the same.)"""
+    """The SIGINT/SIGTERM handler of :func:`signals_raise`: raises :class:`Interrupted`, or inside
+    :func:`signals_deferred` records the signal to raise on leaving it.
+    """
 
     def __init__(self) -> None:
         self.depth = 0
@@ -63,15 +61,9 @@ STUCK_AFTER_S = 5.0
 
 
 class _Watchdog:
-    """A thread that ends the process when a SIGINT/SIGTERM does not reach its Python handler.
-
-    Python runs signal handlers in the main thread between bytecodes; a main thread blocked in
-    a C call (which restarts its system call itself, or never returns) never runs them. The C
-    level handler still writes each signal's number to the wake-up fd
-    (:func:`signal.set_wakeup_fd`), which this thread reads: when the handler's count of the
-    signals it ran for stays behind for :data:`STUCK_AFTER_S`, ``on_stuck(signum)`` is called
-    and the process exits at once with status ``128 + signum`` (temporary files are left to the
-    next run's clean-up, as after a kill).
+    """A thread that ends the process (status ``128 + signum``, after ``on_stuck(signum)``) when a
+    SIGINT/SIGTERM has not reached its Python handler for :data:`STUCK_AFTER_S` (the main thread
+    blocked in C; docs/research/robustness.md).
     """
 
     def __init__(self, handler: _RaisingHandler, on_stuck: Callable[[int], None] | None, r: int, w: int):
@@ -127,11 +119,10 @@ class _Watchdog:
 
 @contextmanager
 def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[None]:
-    """While inside, SIGINT and SIGTERM raise :class:`Interrupted` (a KeyboardInterrupt), so
-    ``finally`` blocks and context managers remove temporary files; the previous handlers are
-    restored on leaving. A signal that cannot reach Python because the main thread is blocked
-    in C code ends the process after :data:`STUCK_AFTER_S` (:class:`_Watchdog`; ``on_stuck(signum)``
-    is called first, e.g. to print a line). Does nothing outside the main thread."""
+    """While inside (main thread only), SIGINT and SIGTERM raise :class:`Interrupted` (a
+    KeyboardInterrupt), so that cleanup runs; a signal that cannot reach Python ends the process
+    after :data:`STUCK_AFTER_S` (``on_stuck(signum)`` first).
+    """
     if not _in_main_thread():
         yield
         return
@@ -151,12 +142,10 @@ def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[Non
 
 @contextmanager
 def signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back while inside: a commit of a few renames (or the write of a
-    JSON object) is never cut in the middle by them. Inside :func:`signals_raise` a signal that
-    came is raised as :class:`Interrupted` on leaving (also if the block raised, chained to its
-    exception), and a second one while the first is held back is raised at once: a block that
-    waits (a write into a pipe nobody reads) stays interruptible. Elsewhere the signals are
-    blocked in this thread (``pthread_sigmask``) and delivered on leaving."""
+    """Hold SIGINT and SIGTERM back while inside (a commit is never cut in the middle); inside
+    :func:`signals_raise` the signal is raised as :class:`Interrupted` on leaving, a second one at
+    once (a blocked block stays interruptible); elsewhere they are blocked and delivered on leaving.
+    """
     if not _in_main_thread():
         yield
         return

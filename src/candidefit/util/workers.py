@@ -1,18 +1,7 @@
-"""Worker processes of the experiments (:mod:`candidefit.evaluation.protocol`,
-:mod:`candidefit.evaluation.prior_study`).
-
-:func:`run_in_workers` runs a function over a list of tasks in a process pool and yields the
-results as they finish, with the interrupt handling both experiments need: Ctrl-C (SIGINT)
-reaches the whole process group, so the workers ignore it and the caller alone handles it; it is
-held back while the workers are forked; on Ctrl-C or any error the queued tasks are cancelled and
-the running workers terminated at once; a worker that dies is one :class:`CandidefitError`.
-
-:func:`map_in_workers` is the map both ``Fitter.fit_many`` and ``candidefit evaluate`` run on:
-each worker holds one ``state`` object (a Fitter, the evaluation's Fitters), given once when it
-starts (inherited through ``fork``, not pickled per task), the tasks go in chunks and the results
-come back in input order, so the output does not depend on the number of workers. It runs on
-a :class:`WorkerPool`, which a caller may also hold across many maps (``Fitter.start_workers``),
-so that the workers' start-up (fork, first-touch copies of memory, a warm-up) is paid once.
+"""Worker processes for ``Fitter.fit_many`` and the experiments: :func:`map_in_workers` (results in
+input order, whatever the number of workers) on a :class:`WorkerPool` that a caller may hold,
+and :func:`run_in_workers` (results as they finish); Ctrl-C and errors terminate the workers at
+once, a dead worker is one CandidefitError (docs/research/robustness.md).
 """
 
 from __future__ import annotations
@@ -39,13 +28,10 @@ def usable_cpus() -> int:
 
 
 def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list, controller: Any) -> None:
-    """Worker set-up: SIGINT ignored (the caller alone handles Ctrl-C and terminates the
-    workers), SIGTERM's default action (a handler inherited from the caller that raises would
-    be caught by the executor's worker loop, which then runs on), the caller's warning
-    filters, one BLAS thread, then ``initializer(*initargs)``.
-
-    ``controller``: the caller's threadpoolctl controller (a forked worker inherits it: setting
-    the limit through it costs about 1 ms, making a new one in the worker about 9 ms), or None."""
+    """Worker set-up: SIGINT ignored, SIGTERM's default action, the caller's warning filters, one BLAS
+    thread (through ``controller``, the caller's threadpoolctl controller, when given), then
+    ``initializer(*initargs)``.
+    """
     import signal
     import warnings
 
@@ -95,22 +81,12 @@ def _run_chunk(chunk: tuple[int, Callable, Sequence]) -> tuple[int, list]:
 
 
 def check_jobs(jobs: Any) -> int:
-    """``jobs`` (a number of worker processes) as an int: the one check of ``jobs`` (by
-    :class:`WorkerPool`, ``Fitter.fit_many`` / ``start_workers`` and ``evaluate``).
+    """``jobs`` (a whole number >= 1, a NumPy integer too, not a bool) as an int; InputError
+    (``param='jobs'``) otherwise.
 
-    Parameters
-    ----------
-    jobs : int
-        A whole number >= 1 (a NumPy integer too; not a bool).
-
-    Returns
-    -------
-    int
-
-    Raises
-    ------
-    InputError
-        ``jobs must be a whole number >= 1, got ...`` (``param`` = ``jobs``).
+    >>> import numpy as np
+    >>> check_jobs(np.int64(3))
+    3
     """
     import numbers
 
@@ -120,57 +96,21 @@ def check_jobs(jobs: Any) -> int:
 
 
 def chunk_size_for(n_tasks: int, jobs: int, per_worker: int = 8, largest: int = 256) -> int:
-    """The chunk size :func:`map_in_workers` uses by default: about ``per_worker`` chunks per
-    worker (so a slow worker does not hold the others up at the end), at most ``largest`` tasks.
+    """The default chunk size of :func:`map_in_workers`: about ``per_worker`` chunks per worker, at
+    most ``largest`` tasks, at least 1.
 
-    Parameters
-    ----------
-    n_tasks, jobs : int
-    per_worker, largest : int
-
-    Returns
-    -------
-    int
-        At least 1.
+    >>> chunk_size_for(1000, 4), chunk_size_for(3, 4)
+    (32, 1)
     """
     return max(1, min(largest, -(-int(n_tasks) // max(1, int(jobs) * per_worker))))
 
 
 def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, chunk_size: int | None = None,
                    progress: Callable[[int, int], None] | None = None, what: str = "an evaluation") -> list:
-    """``[fn(state, t) for t in tasks]``, computed by ``jobs`` worker processes (one BLAS thread
-    each; in this process, with one BLAS thread, when ``jobs`` is 1 or there is one task).
-
-    Every worker gets ``state`` once, at its start, and runs chunks of ``chunk_size``
-    consecutive tasks; the results are put back in input order, so (for a deterministic ``fn``)
-    the output is the same for any ``jobs``. Ctrl-C and errors behave as in :func:`run_in_workers`
-    (the workers are terminated at once).
-
-    Parameters
-    ----------
-    fn : callable(state, task)
-        A module-level function (picklable).
-    tasks : sequence
-    jobs : int
-        Worker processes (at most one per task is started).
-    state : object, optional
-        What each worker holds (e.g. a Fitter, with its precomputed setup).
-    chunk_size : int, optional
-        Tasks per chunk; default :func:`chunk_size_for`.
-    progress : callable(done, total), optional
-        Called in this process after each chunk (in the order they finish).
-    what : str
-        Names the pool in the error of a dead worker.
-
-    Returns
-    -------
-    list
-        ``fn(state, task)`` of every task, in the order of ``tasks``.
-
-    Raises
-    ------
-    CandidefitError
-        A worker process died.
+    """``[fn(state, t) for t in tasks]`` by ``jobs`` worker processes (in this process when ``jobs`` is
+    1 or there is one task), each given ``state`` once and running chunks of ``chunk_size`` tasks;
+    in input order. ``fn`` must be a module-level function; ``progress(done, total)`` after each
+    chunk; ``what`` names the pool in the error of a dead worker (CandidefitError).
     """
     tasks = list(tasks)
     total = len(tasks)
@@ -189,35 +129,10 @@ def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, 
 
 
 class WorkerPool:
-    """``jobs`` worker processes (one BLAS thread each) that hold ``state``, given once when they
-    start, and run :meth:`map` calls until :meth:`close`.
-
-    The start-up (fork, the first-touch copies of memory, ``warm_up(state)`` in every worker) is
-    over when the constructor returns, so a held pool pays it once, not per map. Ctrl-C and
-    errors behave as in :func:`run_in_workers`: the workers ignore SIGINT; on Ctrl-C or any error
-    during a map the workers are terminated at once and the pool is closed; a worker that dies
-    is one :class:`CandidefitError` (the pool closed). A pool is a context manager (its exit
-    closes it); one that is garbage-collected open shuts its workers down.
-
-    Parameters
-    ----------
-    jobs : int
-        Worker processes (>= 1).
-    state : object, optional
-        What each worker holds (inherited through ``fork``; pickled once per worker otherwise).
-    warm_up : callable(state), optional
-        A module-level function each worker runs once at its start (e.g. a first fit).
-    what : str
-        Names the pool in errors ("a fit_many worker process died").
-    start_timeout : float
-        Seconds a started worker waits for the others before the start fails.
-
-    Raises
-    ------
-    InputError
-        ``jobs`` is not a whole number >= 1.
-    CandidefitError
-        A worker died or did not start.
+    """``jobs`` worker processes (one BLAS thread each) holding ``state`` (given once; each runs
+    ``warm_up(state)`` at its start), running :meth:`map` calls until :meth:`close`; a context
+    manager. Ctrl-C or an error during a map terminates the workers and closes the pool; a dead
+    worker is one CandidefitError. ``start_timeout``: seconds a started worker waits for the others.
     """
 
     def __init__(self, jobs: int, state: Any = None, warm_up: Callable | None = None, what: str = "a worker",
@@ -249,23 +164,7 @@ class WorkerPool:
             box.clear()
 
     def each(self, fn: Callable) -> list:
-        """``fn(state)`` run once in every worker (e.g. :func:`worker_cpu_seconds`), in the
-        order of :attr:`pids`.
-
-        Parameters
-        ----------
-        fn : callable(state)
-            A module-level function (picklable).
-
-        Returns
-        -------
-        list
-
-        Raises
-        ------
-        CandidefitError
-            The pool is closed, or a worker died (the pool is then closed).
-        """
+        """``fn(state)`` run once in every worker, in the order of :attr:`pids`."""
         by_pid = dict(self._results_of_each(self._submit_each(fn)))
         return [by_pid[pid] for pid in self.pids]
 
@@ -310,26 +209,8 @@ class WorkerPool:
 
     def map(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> list:
-        """``[fn(state, t) for t in tasks]``, computed by the workers in chunks of ``chunk_size``
-        consecutive tasks (default :func:`chunk_size_for`), in input order.
-
-        Parameters
-        ----------
-        fn : callable(state, task)
-            A module-level function (picklable).
-        tasks : sequence
-        chunk_size : int, optional
-        progress : callable(done, total), optional
-            Called in this process after each chunk (in the order they finish).
-
-        Returns
-        -------
-        list
-
-        Raises
-        ------
-        CandidefitError
-            The pool is closed, or a worker died (the pool is then closed).
+        """``[fn(state, t) for t in tasks]`` by the workers in chunks of ``chunk_size`` (default
+        :func:`chunk_size_for`), in input order; ``progress(done, total)`` after each chunk.
         """
         from contextlib import closing
 
@@ -345,26 +226,8 @@ class WorkerPool:
         return [r for start in sorted(parts) for r in parts[start]]
 
     def map_chunks(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None) -> Generator:
-        """Yield ``(start, [fn(state, t) for t in tasks[start:start + chunk_size]])`` for the
-        chunks of ``tasks`` (default size :func:`chunk_size_for`) as the workers finish them, so
-        that the caller works on one while the workers compute the next. Close the generator
-        (:func:`contextlib.closing`) when stopping early: the workers are then terminated.
-
-        Parameters
-        ----------
-        fn : callable(state, task)
-            A module-level function (picklable).
-        tasks : sequence
-        chunk_size : int, optional
-
-        Yields
-        ------
-        (int, list)
-
-        Raises
-        ------
-        CandidefitError
-            The pool is closed, or a worker died (the pool is then closed).
+        """Yield ``(start, results)`` per chunk of ``tasks`` as the workers finish them; close the
+        generator when stopping early (the workers are then terminated).
         """
         ex = self._open()
         tasks = list(tasks)
@@ -411,34 +274,9 @@ def _shutdown_in_owner(ex: ProcessPoolExecutor, owner_pid: int) -> None:
 
 def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
                    initargs: tuple = (), what: str = "an evaluation") -> Generator:
-    """Yield ``fn(task)`` of every task, computed by ``jobs`` worker processes, as they finish.
-
-    If the caller stops early (Ctrl-C's ``KeyboardInterrupt``, an error; close the generator,
-    e.g. with :func:`contextlib.closing`), the queued tasks are cancelled and the running workers
-    terminated at once, instead of waiting for them.
-
-    Parameters
-    ----------
-    fn : callable
-        A module-level function (picklable) of one task.
-    tasks : sequence
-    jobs : int
-        Worker processes.
-    initializer : callable, optional
-        Run once in each worker (after SIGINT, warning filters and BLAS threads are set).
-    initargs : tuple
-    what : str
-        Names the pool in the error of a dead worker ("an evaluation worker process died").
-
-    Yields
-    ------
-    object
-        ``fn(task)``, in the order the tasks finish.
-
-    Raises
-    ------
-    CandidefitError
-        A worker process died (out of memory, a signal).
+    """Yield ``fn(task)`` of every task as ``jobs`` worker processes finish them (``initializer(*initargs)``
+    run once in each); stopping early cancels the queued tasks and terminates the workers; a dead
+    worker is one CandidefitError naming ``what``.
     """
     import multiprocessing
     import warnings
@@ -468,14 +306,8 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
 
 @contextmanager
 def _signals_deferred_while_forking():
-    """Hold SIGINT and SIGTERM back while the block runs, then deliver the first as it would
-    have been (to the handler in place before).
-
-    A ``KeyboardInterrupt`` (or the SIGTERM of :func:`candidefit.util.signals.signals_raise`)
-    raised while a worker process is forked lands in the interpreter's fork handlers (e.g. the
-    one releasing the ``logging`` lock), where it is ignored and leaves the lock taken: the next
-    fork then waits forever. Outside the main thread (where Python runs signal handlers) this
-    does nothing.
+    """Hold SIGINT and SIGTERM back while the block forks workers, then deliver the first (a signal
+    inside the fork handlers would leave the logging lock taken; main thread only).
     """
     import signal
     import threading
