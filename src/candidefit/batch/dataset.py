@@ -19,8 +19,8 @@ from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
-__all__ = ["MANIFEST", "Manifest", "load_manifest", "write_manifest", "done_keys", "failed_keys",
-           "write_partition", "remove_dataset", "read", "remove_stale", "check_folder", "locked", "LOCK"]
+__all__ = ["MANIFEST", "Manifest", "load_manifest", "write_manifest", "done_keys", "failed_keys", "write_partition",
+           "remove_dataset", "read", "remove_stale", "check_folder", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.

@@ -27,8 +27,8 @@ from candidefit.errors import InputError
 from candidefit.photo.imaging import IMAGE_SUFFIXES, VIDEO_SUFFIXES, is_image_name, is_video_name, skipped_files_line
 from candidefit.util.files import check_regular_file
 
-__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units",
-           "PHOTOS_PER_CHUNK", "keep_whole_videos", "keep_photo_chunks"]
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
+           "keep_whole_videos", "keep_photo_chunks"]
 
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep

@@ -16,8 +16,7 @@ import numpy as np
 from candidefit.errors import CandidefitError, InputError
 
 __all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "VideoRange", "FailedInput",
-           "SkippedRows",
-           "FACE_COLUMNS", "error_message", "face_row", "face_rows"]
+           "SkippedRows", "FACE_COLUMNS", "error_message", "face_row", "face_rows"]
 
 #: The columns of a row, before the shape and animation parameters (their short ids ``SU0`` …
 #: ``SU13``, ``AUV0``, ``FAP3`` …: :func:`parameter_columns`) and :data:`TAIL_COLUMNS`.

@@ -17,8 +17,8 @@ from candidefit.fit.options import FitOptions
 from candidefit.io.tablefiles import parquet_bytes
 from candidefit.util.paths import shown_path
 
-__all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "partition_warnings", "columns",
-           "arrow_schema", "PLUGIN_NAME"]
+__all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "partition_warnings", "columns", "arrow_schema",
+           "PLUGIN_NAME"]
 
 PLUGIN_NAME = "candidefit-batch"
 #: The Parquet metadata key of a unit's warnings (:func:`partition_warnings`).

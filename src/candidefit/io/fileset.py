@@ -16,9 +16,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import _publishable, _unlink, cannot_write, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = [
-    "FileSet",
-]
+__all__ = ["FileSet"]
 
 # --------------------------------------------------------------------------- sets of files
 

@@ -13,22 +13,9 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.util.atomic import write_file
-from candidefit.util.text import (
-    _csv_rows,
-    _int_cell,
-    _is_number,
-    _lines,
-    _number,
-    _read_text,
-    _show,
-)
+from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _number, _read_text, _show
 
-__all__ = [
-    "read_landmarks",
-    "write_pts",
-    "format_pts",
-    "inter_ocular_distance",
-]
+__all__ = ["read_landmarks", "write_pts", "format_pts", "inter_ocular_distance"]
 
 def _read_pts(text: str, path: Path) -> np.ndarray:
     lines = _lines(text)

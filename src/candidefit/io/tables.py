@@ -21,28 +21,10 @@ from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
 from candidefit.util.files import read_regular_file
 
-__all__ = [
-    "BASE_COLUMNS",
-    "SHORT_BASE_COLUMNS",
-    "long_columns",
-    "shape_unit_short_ids",
-    "short_column_names",
-    "short_columns",
-    "shorten_row",
-    "short_table",
-    "TABLE_NAMINGS",
-    "openface_rows",
-    "action_units_of",
-    "action_unit_map",
-    "openface_columns",
-    "openface_row",
-    "missing_columns",
-    "check_columns",
-    "current_header",
-    "LEGACY_SHORT_BASE_COLUMNS",
-    "TRACK_TABLE_MAX_BYTES",
-    "read_track_table",
-]
+__all__ = ["BASE_COLUMNS", "SHORT_BASE_COLUMNS", "long_columns", "shape_unit_short_ids", "short_column_names",
+           "short_columns", "shorten_row", "short_table", "TABLE_NAMINGS", "openface_rows", "action_units_of",
+           "action_unit_map", "openface_columns", "openface_row", "missing_columns", "check_columns", "current_header",
+           "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table"]
 
 #: Largest track table :func:`read_track_table` reads (bytes).
 TRACK_TABLE_MAX_BYTES = 512 * 1024 * 1024

@@ -18,27 +18,10 @@ import numpy as np
 
 from candidefit.errors import InputError
 
-__all__ = [
-    "dlib_settings",
-    "Detection",
-    "LandmarkDetector",
-    "BoxLandmarker",
-    "DlibDetector",
-    "largest_detection",
-    "select_faces",
-    "MIN_SCORE_DEFAULT",
-    "SCORE_MARGIN",
-    "select_by_overlap",
-    "box_iou",
-    "landmarks_box",
-    "INSTALL_HINT",
-    "AUTO_SMALL_IMAGE_SIDE",
-    "SizedDetector",
-    "PYRAMID_STEP",
-    "AUTO_MIN_FACE_FRACTION",
-    "SIZED_FACE_PX",
-    "pyramid_levels",
-]
+__all__ = ["dlib_settings", "Detection", "LandmarkDetector", "BoxLandmarker", "DlibDetector", "largest_detection",
+           "select_faces", "MIN_SCORE_DEFAULT", "SCORE_MARGIN", "select_by_overlap", "box_iou", "landmarks_box",
+           "INSTALL_HINT", "AUTO_SMALL_IMAGE_SIDE", "SizedDetector", "PYRAMID_STEP", "AUTO_MIN_FACE_FRACTION",
+           "SIZED_FACE_PX", "pyramid_levels"]
 
 INSTALL_HINT = "pip install 'candidefit[detect]'"
 

@@ -18,35 +18,13 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.util.atomic import atomic_path, cannot_write, write_file
-from candidefit.util.files import (
-    DEFAULT_MAX_PIXELS,
-    check_regular_file,
-    read_regular_file,
-)
+from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_regular_file
 from candidefit.util.paths import opencv_path
 
-__all__ = [
-    "IMAGE_SUFFIXES",
-    "VIDEO_SUFFIXES",
-    "is_image_name",
-    "is_video_name",
-    "skipped_files_line",
-    "read_image",
-    "write_image",
-    "encode_image",
-    "image_header_size",
-    "c_stderr_silenced",
-    "DEFAULT_MAX_PIXELS",
-    "count_video_frames",
-    "VideoFrames",
-    "draw_overlay",
-    "mesh_edges",
-    "line_thickness",
-    "iter_video_frames",
-    "VideoOverlayWriter",
-    "DEFAULT_FOURCC",
-    "H264_FOURCCS",
-]
+__all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
+           "write_image", "encode_image", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
+           "count_video_frames", "VideoFrames", "draw_overlay", "mesh_edges", "line_thickness", "iter_video_frames",
+           "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
 
 #: File name endings (lower case) of the still images candidefit reads from a folder or by name
 #: (``fit``, ``demo``, ``batch``, ``evaluate --data real``): the formats OpenCV's ``imdecode``

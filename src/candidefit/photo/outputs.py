@@ -17,23 +17,11 @@ from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.photo.pipeline import ImageFit
-from candidefit.util.atomic import (
-    TMP_PREFIX,
-    cannot_write,
-    remove_stale_temp_files,
-    temp_path,
-)
+from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = [
-    "write_outputs",
-    "overlay_image",
-    "check_output_dir",
-    "output_name",
-    "output_names",
-    "MAX_NAME_BYTES",
-    "OUTPUT_IMAGE_SUFFIXES",
-]
+__all__ = ["write_outputs", "overlay_image", "check_output_dir", "output_name", "output_names", "MAX_NAME_BYTES",
+           "OUTPUT_IMAGE_SUFFIXES"]
 
 
 

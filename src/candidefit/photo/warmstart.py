@@ -18,27 +18,10 @@ from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.photo.pipeline import (
-    FaceFit,
-    FaceSearch,
-    FrameStart,
-    ImageFit,
-    _float_box,
-    _landmarks_box,
-    fit_image,
-)
+from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, _landmarks_box, fit_image
 
-__all__ = [
-    "ExponentialSmoother",
-    "WarmStart",
-    "WarmStartGuard",
-    "RedetectionPolicy",
-    "DETECT_EVERY_DEFAULT",
-    "warm_start_point",
-    "camera_scale",
-    "fit_tracked_frame",
-    "WARM_START_LEAK",
-]
+__all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
+           "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK"]
 
 
 class ExponentialSmoother:

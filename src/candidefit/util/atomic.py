@@ -18,16 +18,8 @@ from candidefit.errors import InputError
 from candidefit.util.paths import shown_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = [
-    "TMP_PREFIX",
-    "atomic_write_text",
-    "atomic_write_bytes",
-    "write_file",
-    "cannot_write",
-    "atomic_path",
-    "temp_path",
-    "remove_stale_temp_files",
-]
+__all__ = ["TMP_PREFIX", "atomic_write_text", "atomic_write_bytes", "write_file", "cannot_write", "atomic_path",
+           "temp_path", "remove_stale_temp_files"]
 
 #: Start of the name of every temporary file candidefit makes beside its outputs.
 TMP_PREFIX = ".candidefit-tmp-"

@@ -11,15 +11,8 @@ from pathlib import Path
 
 from candidefit.errors import InputError
 
-__all__ = [
-    "DEFAULT_MAX_PIXELS",
-    "read_regular_file",
-    "check_regular_file",
-    "file_kind",
-    "LANDMARK_MAX_BYTES",
-    "MODEL_MAX_BYTES",
-    "MiB",
-]
+__all__ = ["DEFAULT_MAX_PIXELS", "read_regular_file", "check_regular_file", "file_kind", "LANDMARK_MAX_BYTES",
+           "MODEL_MAX_BYTES", "MiB"]
 
 MiB = 1 << 20
 #: Largest landmark (.pts, .csv, .json) or scheme CSV file read, in bytes.

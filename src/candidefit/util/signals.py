@@ -11,11 +11,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = [
-    "Interrupted",
-    "signals_raise",
-    "signals_deferred",
-]
+__all__ = ["Interrupted", "signals_raise", "signals_deferred"]
 
 # --------------------------------------------------------------------------- signals
 

@@ -8,5 +8,5 @@ from candidefit.view.page import MESH_COLOR, page_data, render_page, write_page
 from candidefit.view.scene import Scene, ViewFrame, load_scene, read_result, read_track
 from candidefit.view.serve import serve_page
 
-__all__ = ["Scene", "ViewFrame", "load_scene", "read_result", "read_track", "page_data", "render_page",
-           "write_page", "serve_page", "MESH_COLOR", "FrameImages", "MAX_TRACK_IMAGES", "MAX_TRACK_IMAGE_BYTES"]
+__all__ = ["Scene", "ViewFrame", "load_scene", "read_result", "read_track", "page_data", "render_page", "write_page",
+           "serve_page", "MESH_COLOR", "FrameImages", "MAX_TRACK_IMAGES", "MAX_TRACK_IMAGE_BYTES"]

@@ -15,8 +15,8 @@ import numpy as np
 
 from candidefit.errors import InputError
 
-__all__ = ["Background", "FrameImages", "encode_jpeg", "read_frame_images", "image_of_row",
-           "MAX_TRACK_IMAGES", "MAX_TRACK_IMAGE_BYTES", "TRACK_IMAGE_SIDE", "TRACK_JPEG_QUALITY"]
+__all__ = ["Background", "FrameImages", "encode_jpeg", "read_frame_images", "image_of_row", "MAX_TRACK_IMAGES",
+           "MAX_TRACK_IMAGE_BYTES", "TRACK_IMAGE_SIDE", "TRACK_JPEG_QUALITY"]
 
 #: Most video frames a track's page embeds (beyond: every k-th frame).
 MAX_TRACK_IMAGES = 500

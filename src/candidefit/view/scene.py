@@ -23,8 +23,8 @@ from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
-__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background",
-           "READERS", "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background", "READERS",
+           "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
 #: Largest result JSON or track CSV read (bytes).
 MAX_INPUT_BYTES = 256 * 1024 * 1024
