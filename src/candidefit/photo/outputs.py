@@ -163,10 +163,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                                "meshes": [], "mesh_frame": mesh_frame}
     with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
         if overlay and fit.image is not None:
-            fname = f"{stem}_overlay.png"
-            _write_bytes(files.temp(fname), encode_image(overlay_image(fit, model), ".png", out_dir / fname),
-                         out_dir / fname)
-            outputs["overlay"] = str(out_dir / fname)
+            png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
+            outputs["overlay"] = _write_file(files, f"{stem}_overlay.png", png)
         gltf_model = (model if model is not None else load_model()) if gltf else None
         if gltf_model is not None:
             outputs["gltf"] = []

@@ -24,7 +24,7 @@ from candidefit.io.tablefiles import csv_text, have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.photo.outputs import _owned_by, _write_bytes, check_output_dir, output_name
+from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, _fit_options
 from candidefit.photo.rows import frame_row, table_columns
 from candidefit.photo.warmstart import (
@@ -175,37 +175,17 @@ def track_video(
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
     and ``NAME_track.json`` as one set (docs/tracking.md).
 
-    Each frame is fitted from the previous frame's result when the :class:`WarmStartGuard`
-    accepts it (else cold), detected when the :class:`RedetectionPolicy` says so (else its
-    landmarks are placed in the previous face's box), with the shape fixed once ``track``'s
-    ``settle_frames`` frames had a face.
-
-    Parameters
-    ----------
-    model, options, **fit_kwargs
-        As for :func:`fit_image`.
-    track : TrackOptions, optional
-    progress : callable, optional
-        ``progress(done, total)``: with 0 before the first frame, then after every frame
-        (``total``: the frames expected, None if unknown).
-    on_frame : callable, optional
-        ``on_frame(index, face)`` after every frame (``face`` None without a face).
-    frames : iterable of (int, float, ndarray), optional
-        Frames already opened (:func:`candidefit.photo.live.open_source`); ``video`` then only
-        names the run.
-
-    Returns
-    -------
-    TrackResult
-        Interrupted (KeyboardInterrupt, or SIGTERM inside
-        :func:`candidefit.util.signals.signals_raise`): the frames done as the separate set
-        ``NAME_track.partial.json`` (no video), ``complete`` False.
-
-    Raises
-    ------
-    InputError
-        Missing, corrupt or empty video, bad options, an output folder that cannot be written,
-        an overlay video that reads back short (nothing of the set is then written).
+    Each frame is fitted from the previous frame's result when the :class:`WarmStartGuard` accepts
+    it (else cold), and detected when the :class:`RedetectionPolicy` says so (else its landmarks are
+    placed in the previous face's box). ``model``, ``options``, ``fit_kwargs`` as for
+    :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
+    (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
+    ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
+    only names the run. Interrupted (KeyboardInterrupt, or SIGTERM inside
+    :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
+    ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
+    missing, corrupt or empty video, bad options, an output folder that cannot be written, or an
+    overlay video that reads back short (nothing of the set is then written).
     """
     from candidefit.photo.imaging import iter_video_frames
 
@@ -395,11 +375,8 @@ class _TrackExports:
         write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
         files["table"] = [str(out_dir / n) for n in names]
         if self.openface:
-            fname = f"{base}.openface.csv"
-            _write_bytes(target.temp(fname), csv_text(openface_rows(self.model, rows),
-                                                       openface_columns(self.model)).encode("utf-8"),
-                         out_dir / fname)
-            files["openface"] = str(out_dir / fname)
+            text = csv_text(openface_rows(self.model, rows), openface_columns(self.model))
+            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
         if self.gltf:
             files["gltf"] = None
             if not any(r["face_found"] for r in rows):
@@ -410,9 +387,7 @@ class _TrackExports:
             except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
                 warnings_out.append(f"no glTF written: {exc.message}")
                 return
-            fname = f"{base}.glb"
-            _write_bytes(target.temp(fname), data, out_dir / fname)
-            files["gltf"] = str(out_dir / fname)
+            files["gltf"] = _write_file(target, f"{base}.glb", data)
 
 
 class _TrackWriter:

@@ -305,29 +305,13 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       guard: WarmStartGuard | None, start: FrameStart | None = None, *,
                       leak: float = WARM_START_LEAK, min_score: float | None = None,
                       box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
-    """Detect and fit one video frame, warm-started from ``previous`` when the guard accepts it.
+    """Detect and fit one video frame: ``(fit, warm, rejected)``, warm-started from ``previous`` (None:
+    cold) unless ``guard`` rejects it (then fitted cold, ``rejected`` its reason).
 
-    Parameters
-    ----------
-    previous : FitResult or None
-        The previous frame's fit (None: fit cold).
-    guard : WarmStartGuard or None
-        Tests the warm-started fit (None: accept it untested).
-    start : FrameStart, optional
-        The fixed shape, the expected face size and the Fitters (its ``initial`` is replaced by
-        :func:`warm_start_point` of ``previous`` with ``leak``).
-    box : sequence of 4 float, optional
-        Track instead of detecting: only the landmarks are placed in this box
-        (``detector.landmarks_in``); the face's ``confidence`` is then None, its ``source``
-        ``'tracker'``.
-
-    Returns
-    -------
-    fit : ImageFit
-    warm : bool
-        Whether the first face's result is the warm-started fit.
-    rejected : str or None
-        The guard's reason when a warm start was rejected (the frame was then fitted cold).
+    ``start``: the fixed shape, the expected face size and the Fitters (its ``initial`` is
+    :func:`warm_start_point` of ``previous`` with ``leak``); ``box``: track instead of detecting,
+    the landmarks placed in this box by ``detector.landmarks_in`` (``confidence`` None, ``source``
+    ``'tracker'``).
     """
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
