@@ -27,12 +27,8 @@ __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOU
 
 #: Seconds to wait for a scheduler given by address before giving up.
 SCHEDULER_TIMEOUT_S = 10.0
-#: Dask settings of the local cluster :func:`run` starts: no statistical profiler in the workers
-#: (it samples every thread's stack every 10 ms, about 1% of a core per worker for the whole run)
-#: and the event loop's blocking check once a second, not every 20 ms; the worker processes forked
-#: from the client instead of spawned, so that each inherits the modules the client has imported
-#: (NumPy, Dask, candidefit: about 0.5 s of CPU a worker; docs/batch.md, "Where the time goes").
-#: A scheduler given by address keeps its own settings.
+#: Dask settings of the local cluster :func:`run` starts: no worker profiler, a 1 s tick, workers
+#: forked from the client (docs/batch.md, "Where the time goes"); a given scheduler keeps its own.
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                         "distributed.worker.multiprocessing-method": "fork"}
 

@@ -34,11 +34,7 @@ BASE_COLUMNS = ("frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
                 "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start", "detected")
 
-#: Short name of each base column that is renamed (the others keep their name): none. The base
-#: columns are plain identifiers already, and the pose's say their unit and convention
-#: (``yaw_deg``, ``pitch_deg``, ``roll_deg``: degrees about the model's axes, the fit JSON's
-#: ``yaw``/``pitch``/``roll``); OpenFace's ``pose_R*`` (radians, another convention) are the
-#: OpenFace view's alone (:func:`openface_row`).
+#: Short name of each base column that is renamed: none (they are plain identifiers already).
 SHORT_BASE_COLUMNS: dict[str, str] = {}
 #: The short table's pose names of files written before issue 25 (the same values: degrees about the model's
 #: x, y, z axes; the translation), read as the base columns they are (:func:`current_header`).

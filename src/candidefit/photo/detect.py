@@ -33,41 +33,23 @@ AUTO_SMALL_IMAGE_SIDE = 1280
 #: previous one); a downscaled scan skips whole levels, so its scale is a power of this.
 PYRAMID_STEP = 5.0 / 6.0
 
-#: Smallest face box (px) the HOG detector finds at the default upsampling (its 80 px window on
-#: the image doubled once, level 1).
+#: Smallest face box (px) the HOG detector finds at the default upsampling.
 HOG_MIN_FACE_PX = 40.0
 
-#: ``detect_scale="auto"`` scans a photo so that every face of at least this fraction of its
-#: longer side is still found: ``m`` levels down while ``HOG_MIN_FACE_PX / PYRAMID_STEP**m`` is
-#: at most ``AUTO_MIN_FACE_FRACTION`` × the longer side. Measured on ../shared/images: the
-#: smallest face there (einstein.jpg's second face, 52 px in a 1024 px photo, 1/20 of it) is
-#: found up to 2 levels down and its tilted 86 px face up to 1 level down; 1/24 leaves one
-#: pyramid step of margin and keeps einstein.jpg and obama.jpg at full scale (1280 px: 1 level,
-#: 2204 px: 4).
+#: ``detect_scale="auto"`` keeps every face of at least this fraction of the longer side findable
+#: (measured: docs/research/detectors.md).
 AUTO_MIN_FACE_FRACTION = 1.0 / 24.0
 
-#: :meth:`DlibDetector.detect_sized` scans the image so that a face of the given size is at
-#: least this many pixels wide in the scan. Measured on the shared photos: the box and score of
-#: a face stay those of the full scan while the face is at least ~72 px wide in the scan (and it
-#: is found down to ~40 px), so a face may shrink by ~30% from the size given and still be
-#: found where the full scan finds it.
+#: :meth:`DlibDetector.detect_sized` keeps the face given at least this many pixels wide in the scan.
 SIZED_FACE_PX = 100.0
 
-#: Boxes from different scans overlapping more than this (intersection over union) are
-#: taken to be the same face; the higher-scoring one is kept.
+#: Boxes of different scans overlapping more than this (IoU) are one face (the higher score kept).
 NMS_IOU = 0.3
 
-#: Detections scoring below this are not faces (``--min-score``). Measured with the HOG
-#: detector at the default upsampling (levels 0 and 1 merged): the real faces of
-#: ``../shared/images`` score 0.072 (Einstein, tilted), 0.934, 1.63, 1.63 and 2.42; non-faces
-#: detected in other photos scored 0.02 (a car seat) and 0.12 (a round emblem). No threshold
-#: separates the emblem from Einstein; 0.05 drops the car seat and keeps every real face
-#: (docs/estimator.md, "Which face").
+#: Detections scoring below this are not faces (``--min-score``; measured: docs/research/detectors.md).
 MIN_SCORE_DEFAULT = 0.05
 
-#: The default pick is the largest detection scoring within this of the best score. Two real
-#: faces of one photo differed by 0.86 (einstein.jpg); a non-face beside a face scored 1.41
-#: (the emblem) and 1.93 (a blurred, enlarged, low-contrast copy of a face) lower.
+#: The default pick is the largest detection scoring within this of the best score.
 SCORE_MARGIN = 1.0
 
 _PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"

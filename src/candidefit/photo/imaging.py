@@ -26,12 +26,8 @@ __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name",
            "count_video_frames", "VideoFrames", "draw_overlay", "mesh_edges", "line_thickness", "iter_video_frames",
            "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
 
-#: File name endings (lower case) of the still images candidefit reads from a folder or by name
-#: (``fit``, ``demo``, ``batch``, ``evaluate --data real``): the formats OpenCV's ``imdecode``
-#: reads in every supported OpenCV (4.8 to 5; its ``imread`` documentation): BMP, JPEG, JPEG 2000,
-#: PNG, WebP, the portable any-maps (PBM/PGM/PPM/PNM/PFM), Sun rasters, TIFF and Radiance HDR.
-#: Not OpenEXR (off by default in OpenCV builds), GIF and AVIF (not in every supported OpenCV).
-#: :func:`read_image` decodes by content: a named file of another ending is still tried.
+#: File name endings (lower case) of the still images read from a folder: the formats ``imdecode``
+#: reads in every supported OpenCV (4.8 to 5); :func:`read_image` decodes any named file by content.
 IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".jpe", ".png", ".bmp", ".dib", ".tif", ".tiff", ".webp",
                                    ".jp2", ".ppm", ".pgm", ".pbm", ".pnm", ".pfm", ".sr", ".ras", ".hdr", ".pic")
 #: File name endings (lower case) of the videos candidefit reads (OpenCV's FFmpeg backend).
