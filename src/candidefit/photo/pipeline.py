@@ -89,10 +89,6 @@ class ImageFit:
 # --------------------------------------------------------------------------- fitting photos
 
 
-def _fit_options(options: FitOptions | None, fit_kwargs: dict) -> FitOptions:
-    return merge_options(options, fit_kwargs)
-
-
 def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:
     from candidefit.photo.imaging import read_image
 
@@ -234,7 +230,7 @@ def fit_image(
     """
     t0 = time.perf_counter()
     model = model if model is not None else load_model()
-    opts = _fit_options(options, fit_kwargs)
+    opts = merge_options(options, fit_kwargs)
     search = search if search is not None else FaceSearch()
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)

@@ -16,7 +16,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
-from candidefit.fit.options import FitOptions
+from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import save_glb, track_glb_bytes
@@ -25,7 +25,7 @@ from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows,
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
-from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, _fit_options
+from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
 from candidefit.photo.rows import frame_row, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
@@ -190,7 +190,7 @@ def track_video(
     from candidefit.photo.imaging import iter_video_frames
 
     model = model if model is not None else load_model()
-    opts = _fit_options(options, fit_kwargs)
+    opts = merge_options(options, fit_kwargs)
     track = (track if track is not None else TrackOptions()).checked()
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
