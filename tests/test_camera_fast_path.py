@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from candidefit.geometry.cameras import ProjectiveCamera, _plain_points
+from candidefit.geometry.cameras import ProjectiveCamera
+from candidefit.geometry.cameras.base import _plain_points
 
 
 def test_plain_and_converted_points_project_alike():

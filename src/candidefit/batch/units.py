@@ -94,7 +94,7 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
     """
     shape_ids, anim_ids = parameter_columns(model)
     fitted = [r for r in results if r is not None]
-    params = (np.array([np.concatenate([r.shape, r.animation]) for r in fitted], dtype=float).tolist()
+    params = (np.array([np.concatenate([r.parameters.s, r.parameters.a]) for r in fitted], dtype=float).tolist()
               if fitted else [])
     nan_params = dict.fromkeys(shape_ids + anim_ids, math.nan)
     ids = shape_ids + anim_ids
@@ -126,9 +126,9 @@ def _result_values(result) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     values = result_columns(result)  # the pose's dict and angles (computed in the fit)
-    return dict(values, t_pose_s=time.perf_counter() - t0, mse_px2=float(result.mse_px2),
-                converged=bool(result.converged), method=result.method,
-                warnings="; ".join(result.warning_codes) or None)
+    return dict(values, t_pose_s=time.perf_counter() - t0, mse_px2=float(result.diagnostics.mse_px2),
+                converged=bool(result.diagnostics.converged), method=result.method,
+                warnings="; ".join(w.code for w in result.warnings) or None)
 
 
 @dataclass(frozen=True)

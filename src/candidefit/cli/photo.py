@@ -85,7 +85,7 @@ def _warning_counter(counts: Counter) -> Callable[[int, object], None]:
 
 def _count_warnings(counts: Counter, face) -> None:
     """Count a tracked frame's warning codes in ``counts`` (key ``''``: frames with any)."""
-    codes = set(face.result.warning_codes) if face is not None else set()
+    codes = {w.code for w in face.result.warnings} if face is not None else set()
     if codes:
         counts.update(codes | {""})
 
@@ -180,7 +180,7 @@ class _Tally:
 
 def pose_of(result) -> dict:
     """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult's head pose (None without one)."""
-    d = result.pose_dict() or {}
+    d = {} if result.pose is None else result.pose.to_dict()
     return {k: d.get(k) for k in ("yaw", "pitch", "roll")}
 
 
@@ -188,14 +188,15 @@ def _face_line(k: int, face) -> str:
     """The text summary of one face; without a head pose it says so instead of printing angles
     (the reason is the face's ``no_head_pose`` warning line)."""
     r = face.result
-    if r.has_pose:
+    if r.pose is not None:
         p = pose_of(r)
         pose = "yaw/pitch/roll " + "/".join(f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
     score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
     return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}{pose}  "
-            f"rmse {r.reprojection_rmse_px:.2f} px  e_flip {r.e_flip}  fit {face.timing['fit']:.2f} s")
+            f"rmse {r.diagnostics.reprojection_rmse_px:.2f} px  e_flip {r.diagnostics.e_flip}  "
+            f"fit {face.timing['fit']:.2f} s")
 
 
 @interruptible()
@@ -679,8 +680,8 @@ def _demo_fit(path: Path, detector, detector_name: str, used: dict, output: Path
         _check_faces(path, res.faces)
         entry = write_outputs(res, output, model=fit_kw["model"], extra=used)
         r = res.faces[0].result
-        row = (f"{len(res.faces)} of {res.n_detected}", pose_of(r), r.reprojection_rmse_px, r.e_flip,
-               time.perf_counter() - t)
+        row = (f"{len(res.faces)} of {res.n_detected}", pose_of(r), r.diagnostics.reprojection_rmse_px,
+               r.diagnostics.e_flip, time.perf_counter() - t)
         tally.entries.append(entry)
         tally.n_ok += 1
         return row

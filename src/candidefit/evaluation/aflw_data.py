@@ -108,9 +108,8 @@ def aflw_rotation_from_camera(R_cam) -> np.ndarray:
     y down, z away from the camera), the model frame x to the viewer's right on a frontal face, y up,
     z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``.
 
-    The one frame change of the evaluation: candidefit's head pose (``FitResult.pose_dict()
-    ["rotation"]``), OpenCV's ``solvePnP`` and eos (through :func:`camera_rotation_from_opengl`)
-    all pass through it."""
+    The one frame change of the evaluation: candidefit's head pose (``FitResult.pose.camera.R``), OpenCV's
+    ``solvePnP`` and eos (through :func:`camera_rotation_from_opengl`) all pass through it."""
     return _FLIP_YZ @ np.asarray(R_cam, float)
 
 
@@ -121,15 +120,14 @@ def camera_rotation_from_opengl(R_gl) -> np.ndarray:
 
 
 def aflw_pose_of_result(result) -> np.ndarray | None:
-    """AFLW's rotation of a candidefit fit's head pose (``result.pose_dict()``), None without one:
+    """AFLW's rotation of a candidefit fit's head pose (``result.pose``), None without one:
     the head frame's rotation (the camera's ``rotation`` @ :data:`~candidefit.model.frame.R_HEAD`,
     what the reported yaw/pitch/roll describe) through :func:`aflw_rotation_from_camera`."""
     from candidefit.model.frame import R_HEAD
 
-    pose = result.pose_dict()
-    if pose is None or pose.get("rotation") is None:
+    if result.pose is None:
         return None
-    return aflw_rotation_from_camera(np.asarray(pose["rotation"], float) @ R_HEAD)
+    return aflw_rotation_from_camera(np.asarray(result.pose.camera.R, float) @ R_HEAD)
 
 
 def geodesic_deg(Ra, Rb) -> float:

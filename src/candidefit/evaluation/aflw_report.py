@@ -146,7 +146,7 @@ def _protocol_lines(summary: dict) -> list[str]:
              f"{summary['skipped']} skipped",
              f"- {summary['faces']} faces: `in_eval_range_99 == 1`, without the `fit_all3` rows; landmark sets "
              + ", ".join(f"`{s}`" for s in summary["landmarks"]),
-             "- every variant (`FitResult.pose_dict()`, image size 450 × 450) and the baselines on the same "
+             "- every variant (`FitResult.pose`, image size 450 × 450) and the baselines on the same "
              "landmarks in the same run: eos `fit_shape_and_pose` (Surrey Face Model with its 6 expression "
              "blendshapes, contour fitting, 5 iterations) and OpenCV `solvePnP` (iterative) with the Surrey Face "
              "Model mean shape's iBUG points (66: no vertex for the inner mouth corners), focal length = image "

@@ -149,8 +149,8 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
         c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
         cpu.append(c)
         wall.append(w)
-        mses.append(r.mse_px2)
-        flips.append(r.e_flip)
+        mses.append(r.diagnostics.mse_px2)
+        flips.append(r.diagnostics.e_flip)
     cpu_med, cpu_p90 = median_p90(cpu)
     wall_med, wall_p90 = median_p90(wall)
     return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
@@ -160,16 +160,15 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
 
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
-    (``FitResult.pose_dict()`` of a fresh copy of the face's fit, whose pose is not computed yet)
-    and of the fit and its pose together."""
-    from dataclasses import replace
+    (:func:`candidefit.fit.camera_step.head_pose` of the face's fit) and of the fit with its pose."""
+    from candidefit.fit.camera_step import head_pose
 
-    fitter.fit(faces[0], image_size=IMAGE_SIZE).pose_dict()  # warm-up
+    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
     pose, both = [], []
     for f in faces:
         res = fitter.fit(f, image_size=IMAGE_SIZE)
-        pose.append(_timed_ms(lambda res=res: replace(res).pose_dict(), repeat)[0])
-        both.append(_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE).pose_dict(), repeat)[0])
+        pose.append(_timed_ms(lambda res=res: head_pose(res), repeat)[0])
+        both.append(_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)[0])
     return {"pose_ms_median": median_p90(pose)[0], "fit_and_pose_ms_median": median_p90(both)[0]}
 
 
@@ -243,7 +242,7 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
         (CPU, DLT-S-lambda), ``proposed_wall_ms_median`` (wall, DLT-S-lambda), ``reference_ms_median``
         (CPU, A6-WP); ``proposed_fixed_contour`` (the same figures of DLT-S-lambda with
         ``contour='fixed'``, when DLT-S-lambda is run) and its ``proposed_fixed_contour_ms_median``;
-        ``pose_ms_median`` (CPU, the head pose alone: ``FitResult.pose_dict()``) and
+        ``pose_ms_median`` (CPU, the head pose alone: ``camera_step.head_pose``) and
         ``fit_and_pose_ms_median`` (CPU, DLT-S-lambda's fit and its pose), both :func:`_timed_pose`,
         None when DLT-S-lambda is not run; ``fit_many_faces_per_s``, ``fit_many_startup_s``,
         ``fit_many_cpu_ms_per_face`` (each ``{"1": ..., "2": ...}``, :func:`fit_many_throughput`,

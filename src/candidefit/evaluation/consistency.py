@@ -49,7 +49,7 @@ _FLIP_X = np.array([-1.0, 1.0, 1.0])
 # ------------------------------------------------------------------------------------------
 
 def head_pose(result) -> tuple[float, float, float]:
-    """``(yaw, pitch, roll)`` in degrees of ``result.pose_dict()`` (computed where the fit made the
+    """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
     result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose.
 
     Parameters
@@ -60,10 +60,10 @@ def head_pose(result) -> tuple[float, float, float]:
     -------
     (float, float, float)
     """
-    pose = result.pose_dict()
+    pose = result.pose
     if pose is None:
         return (float("nan"),) * 3
-    return float(pose["yaw"]), float(pose["pitch"]), float(pose["roll"])
+    return pose.yaw, pose.pitch, pose.roll
 
 
 # ------------------------------------------------------------------------------------------

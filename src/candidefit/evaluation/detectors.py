@@ -99,7 +99,7 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
             row.update({f"{k}_s": res.timing.get(k) for k in ("detection", "landmarks", "fit")})
             if res.faces:
                 face = res.faces[0]
-                row.update(rmse_px=face.result.reprojection_rmse_px, e_flip=face.result.e_flip)
+                row.update(rmse_px=face.result.diagnostics.reprojection_rmse_px, e_flip=face.result.diagnostics.e_flip)
                 if ann is not None:
                     row["landmark_error"] = landmark_error(face.landmarks, face.scheme, ann)
             rows.append(row)

@@ -239,20 +239,20 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
                                     contour=face.contour, **kw)
         a = similarity_align(r.mesh.v_hat[used], face.v_true[used])
         vmse.append(float(np.mean(np.sum((a - face.v_true[used]) ** 2, axis=1))))
-        smse.append(r.mse_px2)
-        sflip.append(r.e_flip)
+        smse.append(r.diagnostics.mse_px2)
+        sflip.append(r.diagnostics.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
-    shapes = _unmirrored_shapes(np.array([r.shape for r in cams]), [f.info.mirrored for f in d.cameras],
+    shapes = _unmirrored_shapes(np.array([r.parameters.s for r in cams]), [f.info.mirrored for f in d.cameras],
                                 model.shape_unit_names)
     subjects = [f.info.subject for f in d.cameras]
     return {
         **asdict(config),
-        "frontal_mse_per_face": [r.mse_px2 for r in frontal],
-        "frontal_mse": float(np.mean([r.mse_px2 for r in frontal])),
-        "frontal_fold_free": float(np.mean([r.e_flip == 0 for r in frontal])),
-        "frontal_e_flip_mean": float(np.mean([r.e_flip for r in frontal])),
-        "cameras_mse": float(np.mean([r.mse_px2 for r in cams])),
-        "cameras_fold_free": float(np.mean([r.e_flip == 0 for r in cams])),
+        "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
+        "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
+        "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
+        "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
+        "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
+        "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
         "identity_spread": identity_spread(shapes, subjects, ds),
         "identity_icc": identity_icc(shapes, subjects),
         "synthetic_mse": float(np.mean(smse)),

@@ -371,10 +371,10 @@ def _params_of(res) -> dict:
 
     yaw, pitch, roll = head_pose(res)
     p = res.parameters
-    shape = np.full(p.shape.size, np.nan)
-    shape[list(p.estimated_shape)] = p.shape[list(p.estimated_shape)]
-    anim = np.full(p.animation.size, np.nan)
-    anim[list(p.estimated_animation)] = p.animation[list(p.estimated_animation)]
+    shape = np.full(p.s.size, np.nan)
+    shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
+    anim = np.full(p.a.size, np.nan)
+    anim[list(p.estimated_animation)] = p.a[list(p.estimated_animation)]
     return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
             "animation": tuple(anim.tolist())}
 
@@ -386,13 +386,14 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
         used = model.used_vertices
         aligned = similarity_align(res.mesh.v_hat[used], face.v_true[used])
         extra["vertex_mse"] = float(np.mean(np.sum((aligned - face.v_true[used]) ** 2, axis=1)))
-        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.shape - face.shape) * d_s) ** 2)))
-        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.animation - face.animation) * d_a) ** 2)))
+        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2)))
+        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2)))
         extra["noise_floor"] = noise_floor(face, scheme, landmarks)
         neutral = similarity_align(model.vertices[used], face.v_true[used])
         extra["neutral_vertex_mse"] = float(np.mean(np.sum((neutral - face.v_true[used]) ** 2, axis=1)))
-    return FitRecord(**base, ok=True, mse_px2=float(res.mse_px2), e_flip=int(res.e_flip),
-                     e_flipw=float(res.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
+    g = res.diagnostics
+    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
+                     estimated_animation_units=len(res.parameters.estimated_animation),
                      estimated_shape_units=len(res.parameters.estimated_shape),
                      shape_subsets=len(res.parameters.shape_subsets),
                      animation_subsets=len(res.parameters.animation_subsets),

@@ -21,8 +21,12 @@ from __future__ import annotations
 import math
 import warnings
 from contextlib import contextmanager
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from candidefit.fit.procedures import FitState
 
 __all__ = [
     "WARNING_CODES",
@@ -188,53 +192,27 @@ def _finite_values(camera, *arrays) -> bool:
     return bool(np.isfinite(P).all() and all(np.isfinite(np.asarray(a, dtype=float)).all() for a in arrays))
 
 
-def _camera_checks(camera, X: np.ndarray, image_size) -> list[FitWarning]:
-    """The camera's own degeneracy messages (:meth:`Camera.degeneracy
-    <candidefit.geometry.cameras.Camera.degeneracy>`: points at or behind it, a principal plane
-    through the face, a focal length at its bound) as ``camera_degenerate`` warnings."""
-    return [FitWarning("camera_degenerate", m) for m in camera.degeneracy(X, image_size)]
-
-
-def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: float, p: np.ndarray,
-               image_size, converged: bool, iterations: int, numeric: list,
+def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, image_size, numeric: list,
                rho: float | None = None) -> tuple[list[FitWarning], bool]:
-    """The checks made when a fit ends.
-
-    Parameters
-    ----------
-    camera : Camera
-        The fitted camera.
-    X : ndarray (M, 3)
-        The fitted model points of the feature points.
-    f, proj : ndarray (M, 2)
-        The feature points and their fitted projections, pixels.
-    mse : float
-        Mean squared reprojection error, pixels².
-    p : ndarray (K,)
-        The shape and action parameters.
-    image_size : (int, int) or None
-    converged : bool
-    iterations : int
-    numeric : list of str
-        Messages of the RuntimeWarnings caught during the fit (:func:`numeric_warnings`).
-    rho : float, optional
-        ``rms_radius(f)``, when the caller has it already.
-
-    Returns
-    -------
-    warnings : list of FitWarning
-    converged : bool
-        False when any value is not finite.
+    """The checks made when a fit ends: ``state`` (its camera, model points X (M, 3), parameters,
+    convergence) fitted to the feature points ``f`` (M, 2) with projections ``proj`` and mean
+    squared error ``mse`` (pixels²); ``numeric`` the RuntimeWarnings caught during the fit
+    (:func:`numeric_warnings`); ``rho`` ``rms_radius(f)`` when the caller has it. Returns the
+    warnings and whether the fit converged (False when a value is not finite).
     """
+    from candidefit.fit.camera_step import degeneracy
+
+    camera, X = state.camera, state.model_points
     out: list[FitWarning] = []
     if numeric:
         out.append(FitWarning("numerical_warning", "; ".join(numeric)))
-    if not (math.isfinite(mse) and _finite_values(camera, X, proj, p)):
+    if not (math.isfinite(mse) and _finite_values(camera, X, proj, state.p)):
         out.append(FitWarning("non_finite", "the fitted camera, parameters or projected points contain "
                               "NaN or infinite values; the result is not usable"))
         return out, False
-    if not converged:
-        out.append(FitWarning("not_converged", f"stopped after {iterations} iterations without meeting the tolerance"))
+    if not state.converged:
+        out.append(FitWarning("not_converged", f"stopped after {state.iterations} iterations without meeting "
+                              "the tolerance"))
     if image_size is not None:
         w, h = image_size
         m = OUTSIDE_MARGIN * max(w, h)
@@ -248,8 +226,8 @@ def fit_checks(camera, X: np.ndarray, f: np.ndarray, proj: np.ndarray, mse: floa
         out.append(FitWarning("large_reprojection_error", f"RMS reprojection error {rmse:.3g} px is "
                               f"{rmse / rho:.0%} of the feature points' RMS radius {rho:.3g} px "
                               f"(limit {MAX_RMSE_RATIO:.0%}): the model does not explain these points"))
-    out += _camera_checks(camera, X, image_size)
-    return out, converged
+    out += [FitWarning("camera_degenerate", m) for m in degeneracy(camera, X)]
+    return out, state.converged
 
 
 def fold_checks(e_flip: int, prior: bool = True) -> list[FitWarning]:
@@ -302,20 +280,21 @@ def plausibility_checks(setup, p: np.ndarray, e_flip: int, f: np.ndarray, rho: f
             + outlier_checks(f, setup.mean_points_basis, setup.point_indices, rho))
 
 
-def pose_checks(pose: dict | None, reason: str | None, numeric: list) -> list[FitWarning]:
-    """The checks of the head pose (:attr:`FitResult.pose_camera`): none found, or turned away."""
+def pose_checks(pose, reason: str | None, numeric: list) -> list[FitWarning]:
+    """The checks of the head pose (a :class:`~candidefit.fit.camera_step.FitPose` or None, then
+    ``reason`` says why): none found, turned away, not rigid."""
     out: list[FitWarning] = []
     if numeric:
         out.append(FitWarning("numerical_warning", "head pose: " + "; ".join(numeric)))
     if pose is None:
         out.append(FitWarning("no_head_pose", reason or "no head pose could be estimated"))
-    elif abs(pose["yaw"]) > MAX_YAW_DEG:
-        out.append(FitWarning("face_turned_away", f"the head pose's yaw is {pose['yaw']:.0f}° (|yaw| > "
+    elif abs(pose.yaw) > MAX_YAW_DEG:
+        out.append(FitWarning("face_turned_away", f"the head pose's yaw is {pose.yaw:.0f}° (|yaw| > "
                               f"{MAX_YAW_DEG:.0f}°): the face looks away from the camera; mirrored or "
                               "misordered landmarks?"))
-    elif (pose.get("anisotropy") or 1.0) > MAX_POSE_ANISOTROPY:
-        out.append(FitWarning("pose_unreliable", f"the feature points need a {pose['anisotropy'] - 1:.0%} "
+    elif (pose.anisotropy or 1.0) > MAX_POSE_ANISOTROPY:
+        out.append(FitWarning("pose_unreliable", f"the feature points need a {pose.anisotropy - 1:.0%} "
                               f"stretch in one direction that no rigid turn of the fitted face explains "
-                              f"(anisotropy {pose['anisotropy']:.3g} > {MAX_POSE_ANISOTROPY:g}): the head pose "
+                              f"(anisotropy {pose.anisotropy:.3g} > {MAX_POSE_ANISOTROPY:g}): the head pose "
                               "may be off by more than 10°"))
     return out

@@ -21,6 +21,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit import checks
+from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.options import COORDINATE_MAX_PX, FitOptions, merge_options
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
@@ -158,22 +159,20 @@ class InitialPoint(Protocol):
     :class:`FitResult`, or e.g. the tracker's damped :class:`~candidefit.photo.warmstart.WarmStart`."""
 
     @property
-    def shape(self) -> Any: ...
-    @property
-    def animation(self) -> Any: ...
+    def parameters(self) -> Any: ...  # with ``s`` and ``a`` (a FitParameters)
     @property
     def camera(self) -> Any: ...
 
 
 def _check_initial(initial, model: CandideModel) -> None:
     """A warm start must be a finite FitResult of this model's parameter count (or any object
-    with ``shape``, ``animation`` and ``camera``, the camera None or a finite camera)."""
+    with ``parameters.s``, ``parameters.a`` and ``camera``, the camera None or a finite camera)."""
     if initial is None:
         return
-    if not all(hasattr(initial, a) for a in ("shape", "animation", "camera")):
+    if not (hasattr(initial, "camera") and all(hasattr(getattr(initial, "parameters", None), a) for a in "sa")):
         raise InputError(f"initial must be a FitResult (a previous fit), got {type(initial).__name__}",
                          param="initial")
-    shape, anim = _real_array(initial.shape, "initial"), _real_array(initial.animation, "initial")
+    shape, anim = _real_array(initial.parameters.s, "initial"), _real_array(initial.parameters.a, "initial")
     if shape.shape != (model.n_shape_units,) or anim.shape != (model.n_animation_units,):
         raise InputError(f"initial has {shape.size} shape and {anim.size} animation parameters; the model has "
                          f"{model.n_shape_units} and {model.n_animation_units}", param="initial")
@@ -484,8 +483,8 @@ class Fitter:
         p0 = np.zeros(prep.n_parameters)
         camera0 = None
         if initial is not None:
-            p0[:setup.n_shape] = initial.shape
-            p0[setup.n_shape:] = initial.animation
+            p0[:setup.n_shape] = initial.parameters.s
+            p0[setup.n_shape:] = initial.parameters.a
             p0[~prep.free_mask] = 0.0
             if getattr(initial.camera, "kind", None) == self.kind:
                 camera0 = initial.camera
@@ -630,8 +629,7 @@ def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_sta
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
     rho = checks.rms_radius(pb.f) if rho is None else rho
-    warns, converged = checks.fit_checks(camera, X, pb.f, proj, mse, p, pb.image_size, state.converged,
-                                         state.iterations, numeric, rho=rho)
+    warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho)
     if not any(w.code == "non_finite" for w in warns):
         warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
     return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,
@@ -709,16 +707,16 @@ class _Prepared:
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
             iterations=out.iterations, converged=out.converged, time_s=out.time_s,
             lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.lambda_c,
-            contour=self.contour, fit_warnings=out.warnings)
+            contour=self.contour)
         model = self.model
         v_hat = model.deform(p[:ks], p[ks:])  # Eq. 1
         mesh = FitMesh(v_hat=v_hat, triangles=model.triangles,
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy(), rigid_points=self.rigid_points(p[:ks]))
         result = FitResult(method=self.method_name, camera=out.camera, parameters=parameters,
-                           diagnostics=diagnostics, mesh=mesh, image_size=image_size, focal_length=self.focal_length,
-                           options=self.options)
-        return result.with_head_pose()
+                           diagnostics=diagnostics, mesh=mesh, warnings=out.warnings, image_size=image_size,
+                           focal_length=self.focal_length, options=self.options)
+        return with_head_pose(result)
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:
         """The head pose's points (``FitMesh.rigid_points``): the fitted face without expression,

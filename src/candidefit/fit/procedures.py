@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from candidefit import geometry as cams
-from candidefit.fit import checks
+from candidefit.fit import camera_step
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import LAMBDA_RELAX_DEFAULT, CameraKind, FitOptions, Procedure
@@ -123,13 +123,8 @@ class FitState:
 
 def initial_camera(kind: CameraKind, X: np.ndarray, f: np.ndarray, options: FitOptions, image_size):
     """The start camera of kind ``kind`` for model points X (n, 3) and image points f (n, 2)
-    (:meth:`Camera.estimate <candidefit.geometry.cameras.Camera.estimate>`: the normalised DLT,
-    the closed-form weak perspective, or the pinhole pose and an estimated focal length kept
-    within :func:`candidefit.fit.checks.focal_bounds`)."""
-    # shapes, finiteness and degeneracy were checked by the Fitter
-    return cams.camera_class(kind).estimate(X, f, image_size=image_size, focal_length=options.focal_length,
-                                            principal_point=options.principal_point,
-                                            focal_range=checks.focal_bounds(image_size, f), validate=False)
+    (:func:`candidefit.fit.camera_step.initial_camera`)."""
+    return camera_step.initial_camera(kind, X, f, options.focal_length, options.principal_point, image_size)
 
 
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.fit.camera_step import camera_step
 from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
     PriorArrays,
@@ -269,9 +270,9 @@ class _Solver:
     # the camera step -----------------------------------------------------------------------
     def camera_step(self) -> None:
         """Re-estimate the camera from the current ``v̂_I`` (the camera step of the paper's
-        alternation, :meth:`Camera.reestimated <candidefit.geometry.cameras.Camera.reestimated>`:
+        alternation, :func:`candidefit.fit.camera_step.camera_step`:
         the normalised DLT for the projective camera, damped Gauss–Newton steps in the camera
         parameters otherwise), kept only if it does not raise the landmark error."""
-        new = self.camera.reestimated(self.X, self.f)
+        new = camera_step(self.camera, self.X, self.f)
         if new is not self.camera and self.landmark_cost(new) <= self.landmark_cost():
             self.camera, self._x2 = new, None

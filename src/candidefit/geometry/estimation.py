@@ -13,14 +13,8 @@ import scipy.linalg
 import scipy.optimize
 
 from candidefit.errors import FitError, InputError
-from candidefit.geometry.cameras import (
-    PinholeCamera,
-    WeakPerspectiveCamera,
-    _focal_range,
-    _frozen_array,
-    _positive,
-    decompose_projective,
-)
+from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
+from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
 from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix

@@ -6,7 +6,7 @@ repeats it to refine a camera alone for fixed model points (the landmark term of
 callers differ only in the :class:`StoppingRule` and the linear solve:
 
 - the alternation's camera step of the weak-perspective and pinhole cameras
-  (:meth:`WeakPerspectiveCamera.reestimated <candidefit.geometry.cameras.WeakPerspectiveCamera.reestimated>`,
+  (:func:`candidefit.fit.camera_step.camera_step`,
   :data:`CAMERA_STEP`: 5 damped solves in all, LU);
 - the A/A6 camera (:func:`candidefit.fit.procedures.best_weak_perspective`, to a 1e-6 relative
   decrease, the compiled Cholesky of the fit's block solver);

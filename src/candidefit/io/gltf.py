@@ -14,7 +14,7 @@ The file holds one node with one mesh:
   three.js read), the long names in ``mesh.extras.unitNames``;
 * **default weights**: the fitted animation parameters ``a``;
 * **node transform**: the head pose, ``world = F (R X + t)`` with the pose camera's ``R``, ``t``
-  (model to OpenCV camera, :meth:`candidefit.fit.result.FitResult.pose_camera`) and
+  (model to OpenCV camera, :attr:`candidefit.fit.result.FitResult.pose`) and
   ``F = diag(1, -1, -1)`` (:data:`~candidefit.geometry.rotations.R_FRONTAL`): the glTF world is
   the camera's frame with glTF's axes (x right, y up, z toward the viewer; the camera at the
   origin looking down −z), and a frontal face has the identity rotation;

@@ -176,9 +176,9 @@ def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: i
     if face is None:
         return f"frame {index}: no face"
     r = face.result
-    pose = r.pose_dict() or {}
+    pose = {} if r.pose is None else r.pose.to_dict()
     ypr = "/".join("-" if pose.get(k) is None else f"{pose[k]:.0f}" for k in ("yaw", "pitch", "roll"))
-    a = np.asarray(r.animation, dtype=float)
+    a = np.asarray(r.parameters.a, dtype=float)
     top = np.argsort(-np.abs(a))[:strongest]
     units = ", ".join(f"{names[k]} {a[k]:+.2f}" for k in top)
     return f"frame {index}: yaw/pitch/roll {ypr} deg; {units}"

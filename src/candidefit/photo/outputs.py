@@ -166,7 +166,7 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
         r = face.result
         edges = mesh_edges(model.triangles if model is not None else r.mesh.triangles)
         t = thickness if thickness is not None else _face_thickness(out.shape, r.mesh.landmarks)
-        out = draw_overlay(out, r.projected_vertices(), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
+        out = draw_overlay(out, r.camera.project(r.mesh.v_hat), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
                            thickness=t)
     return out
 
@@ -200,22 +200,22 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         File stem; default the image file's stem (``'landmarks'`` without an image file).
     model : CandideModel, optional
         Triangles for the overlay (default: the result's; the meshes are the result's own,
-        :meth:`candidefit.fit.result.FitResult.mesh_bytes`).
+        :meth:`candidefit.fit.result.FitResult.export`).
     meshes : sequence of str
-        Mesh file types per face (:meth:`FitResult.mesh_bytes`: the head pose's frame
+        Mesh file types per face (:meth:`FitResult.export`: the head pose's frame
         ``mesh_frame``, normals, texture coordinates); a face without a head pose gets none (its
         JSON warnings say why).
     overlay : bool
         Write the overlay (skipped when there is no image).
     gltf : bool
         Write ``NAME_face{k}.morph.glb`` per face: the units as morph targets, the head pose as
-        the node transform (:meth:`candidefit.fit.result.FitResult.gltf_bytes`; ``model``
+        the node transform (:meth:`candidefit.fit.result.FitResult.export` of ``.morph.glb``; ``model``
         default :func:`candidefit.model.lookup.load_model`), also for a face without a head pose
         (then in model coordinates).
     extra : dict, optional
         Keys added to the JSON object (the command line's ``detector``, ``scheme``, ``notes``).
     mesh_frame : {"y-up", "camera"}
-        The axes of the meshes (:meth:`FitResult.mesh_vertices`): y up (default) or OpenCV's
+        The axes of the meshes (:meth:`FitResult.export`): y up (default) or OpenCV's
         camera frame.
 
     Returns
@@ -253,14 +253,13 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
             r = face.result
             if gltf_model is not None:
                 fname = f"{stem}_face{k}.morph.glb"
-                _write_bytes(files.temp(fname), r.gltf_bytes(gltf_model), out_dir / fname)
+                r.export(files.temp(fname), "morph.glb", model=gltf_model)
                 outputs["gltf"].append(str(out_dir / fname))
-            if not r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+            if r.pose is None:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
                 continue
             for ext in meshes:
                 fname = f"{stem}_face{k}.{ext}"
-                _write_bytes(files.temp(fname), r.mesh_bytes(ext, path=out_dir / fname, frame=mesh_frame),
-                             out_dir / fname)
+                r.export(files.temp(fname), ext, frame=mesh_frame)
                 outputs["meshes"].append(str(out_dir / fname))
         d = {**fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()

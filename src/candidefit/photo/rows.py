@@ -36,13 +36,13 @@ def result_columns(result) -> dict[str, Any]:
     ``tz`` (the pose camera's translation), ``scale_or_focal``, ``e_flip``, ``e_flipw``,
     ``reprojection_rmse_px``; the pose columns NaN without a head pose (estimated once, the
     result keeps it)."""
-    pose = result.pose_dict() or {}
+    pose = result.pose.to_dict() if result.pose is not None else {}
     t = [float(v) for v in np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()]
     return {"yaw_deg": _nan_float(pose.get("yaw")), "pitch_deg": _nan_float(pose.get("pitch")),
             "roll_deg": _nan_float(pose.get("roll")), "tx": t[0], "ty": t[1], "tz": t[2],
             "scale_or_focal": _nan_float(pose.get("scale", pose.get("focal_length"))),
-            "e_flip": int(result.e_flip), "e_flipw": float(result.e_flipw),
-            "reprojection_rmse_px": float(result.reprojection_rmse_px)}
+            "e_flip": int(result.diagnostics.e_flip), "e_flipw": float(result.diagnostics.e_flipw),
+            "reprojection_rmse_px": float(result.diagnostics.reprojection_rmse_px)}
 
 
 def _nan_float(value) -> float:
@@ -68,8 +68,8 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     r = face.result
     row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
                confidence=np.nan if face.confidence is None else face.confidence, **result_columns(r))
-    s = r.shape if shape is None else shape
-    a = r.animation if animation is None else animation
+    s = r.parameters.s if shape is None else shape
+    a = r.parameters.a if animation is None else animation
     row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s, strict=True)})
     row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a, strict=True)})
     return row

@@ -394,8 +394,8 @@ class _FrameLoop:
         animation = None
         if face is not None:
             if self.fixed_shape is None:
-                self.shapes.append(face.result.shape.copy())
-            animation = self.smoother(face.result.animation) if self.smoother is not None else None
+                self.shapes.append(face.result.parameters.s.copy())
+            animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
         elif self.smoother is not None:
             self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
@@ -588,6 +588,6 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
     if face is None:
         return frame
     r = face.result
-    v = r.mesh.v_hat if animation is None else model.deform(r.shape, animation)
+    v = r.mesh.v_hat if animation is None else model.deform(r.parameters.s, animation)
     pts = r.camera.project(v)
     return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)

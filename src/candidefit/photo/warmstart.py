@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
-from candidefit.fit.result import FitResult
+from candidefit.fit.result import FitParameters, FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
 from candidefit.photo.pipeline import FaceFit, ImageFit, _float_box, _landmarks_box, fit_image
@@ -73,8 +73,7 @@ class WarmStart:
     as its ``initial``): shape and action parameters, no camera (so the camera is estimated
     afresh by the DLT from the model at these parameters)."""
 
-    shape: np.ndarray
-    animation: np.ndarray
+    parameters: FitParameters
     camera: None = None
 
 
@@ -105,8 +104,9 @@ def warm_start_point(previous: FitResult, leak: float = WARM_START_LEAK) -> Warm
     """
     if not 0.0 <= leak <= 1.0:
         raise InputError(f"warm-start leak must be in [0, 1], got {leak}")
-    return WarmStart(np.zeros_like(np.asarray(previous.shape, dtype=float)),
-                     (1.0 - float(leak)) * np.asarray(previous.animation, dtype=float))
+    p = previous.parameters
+    return WarmStart(replace(p, s=np.zeros_like(np.asarray(p.s, dtype=float)),
+                             a=(1.0 - float(leak)) * np.asarray(p.a, dtype=float)))
 
 
 def _feature_radius(points: np.ndarray) -> float:
@@ -119,7 +119,7 @@ def camera_scale(result: FitResult) -> float | None:
 
     None when the fit has no pose camera or the face is not in front of the camera.
     """
-    cam = result.pose_camera
+    cam = None if result.pose is None else result.pose.camera
     if cam is None or not (math.isfinite(cam.t[2]) and cam.t[2] > 0):
         return None
     return float(cam.focal_length / cam.t[2])
@@ -163,8 +163,8 @@ class WarmStartGuard:
         r = face.result
         rho = _feature_radius(r.mesh.landmarks)
         scale = camera_scale(r)
-        if rho > 0 and math.isfinite(r.reprojection_rmse_px):
-            self._errors = (self._errors + [r.reprojection_rmse_px / rho])[-self.history:]
+        if rho > 0 and math.isfinite(r.diagnostics.reprojection_rmse_px):
+            self._errors = (self._errors + [r.diagnostics.reprojection_rmse_px / rho])[-self.history:]
         if scale is not None:
             self._scales = (self._scales + [scale])[-self.history:]
 
@@ -177,12 +177,12 @@ class WarmStartGuard:
             ``'not finite'``, ``'fit error'``, ``'camera scale'`` or ``'mesh outside the face box'``.
         """
         r = face.result
-        verts = r.projected_vertices()
+        verts = r.camera.project(r.mesh.v_hat)
         scale = camera_scale(r)
-        if not (np.all(np.isfinite(verts)) and math.isfinite(r.reprojection_rmse_px)) or scale is None:
+        if not (np.all(np.isfinite(verts)) and math.isfinite(r.diagnostics.reprojection_rmse_px)) or scale is None:
             return "not finite"
         rho = _feature_radius(r.mesh.landmarks)
-        if self._errors and r.reprojection_rmse_px / max(rho, 1e-12) > \
+        if self._errors and r.diagnostics.reprojection_rmse_px / max(rho, 1e-12) > \
                 self.error_factor * float(np.median(self._errors)) + self.error_slack:
             return "fit error"
         if self._scales:
@@ -380,9 +380,9 @@ class RedetectionPolicy:
     def _relative_error(face: FaceFit) -> float | None:
         r = face.result
         rho = _feature_radius(r.mesh.landmarks)
-        if not (rho > 0 and math.isfinite(r.reprojection_rmse_px)):
+        if not (rho > 0 and math.isfinite(r.diagnostics.reprojection_rmse_px)):
             return None
-        return r.reprojection_rmse_px / rho
+        return r.diagnostics.reprojection_rmse_px / rho
 
 
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,

@@ -10,7 +10,7 @@ A track table is read with its long column names (``yaw_deg``, ``shape:Head heig
 ``animation:AUV11 Jaw drop (AU26/27)``) or the short ones (``yaw_deg``, ``SU0``, ``AUV11``), both
 of :mod:`candidefit.io.tables`; its pose is the head pose's pinhole camera
 (focal length ``scale_or_focal``, principal point at the image centre, as
-:meth:`candidefit.fit.result.FitResult.estimate_head_pose` places it). Rows that are ragged or
+:attr:`candidefit.fit.result.FitResult.pose` places it). Rows that are ragged or
 hold a value that is not a number are shown as far as they can be read, and counted in one note
 (with the first one's line); so is a result with NaN units.
 """
@@ -229,12 +229,12 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         result = FitResult.from_dict(d, model)
     except InputError as exc:
         raise InputError(f"not a candidefit result: {exc.message}", path) from None
-    pose = result.pose_camera
-    frame = ViewFrame(shape=np.nan_to_num(result.shape), animation=np.nan_to_num(result.animation),
+    pose = None if result.pose is None else result.pose.camera
+    frame = ViewFrame(shape=np.nan_to_num(result.parameters.s), animation=np.nan_to_num(result.parameters.a),
                       projection=np.asarray(result.camera.matrix, dtype=float) if result.finite else None,
                       rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
                       pose_deg=None if pose is None else _euler(pose.R),
-                      e_flip=int(result.e_flip), error_px=_finite(result.reprojection_rmse_px),
+                      e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
                       time_s=None, label=f"face {face % len(faces)}")
     size = doc.get("image_size", d.get("image_size"))
     image_size = None if size is None else (int(size[0]), int(size[1]))
@@ -249,7 +249,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
 
 def _not_finite_note(result: Any) -> str:
     """What the page shows of a result with NaN or infinite values (a failed fit)."""
-    units = np.concatenate([np.ravel(result.shape), np.ravel(result.animation)])
+    units = np.concatenate([np.ravel(result.parameters.s), np.ravel(result.parameters.a)])
     bad = int(np.count_nonzero(~np.isfinite(units)))
     units_shown = (f"{bad} of its {units.size} unit values are NaN or infinite, shown as 0 (the mean face), and "
                    if bad else "")

@@ -1,0 +1,250 @@
+"""The fitting side of the cameras: the start camera of a fit, the alternation's camera step, the
+camera checks of a fitted face and the head pose of a result.
+
+What a camera kind does here is looked up by its class in the small tables below (a new camera
+adds a row to each): :data:`_START` (its options for ``estimate``), :data:`_STEP` (the camera
+step), :data:`_DEGENERACY` (why it is implausible for a face) and :data:`_OWN_POSE` (whether it
+is its own head pose: only a calibrated pinhole camera is).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from candidefit.errors import CandidefitError, InputError
+from candidefit.fit.checks import FitWarning, focal_bounds, numeric_warnings, pose_checks
+from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
+from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, WeakPerspectiveCamera, camera_class
+from candidefit.geometry.cameras.base import _points, _readonly, _unchecked
+from candidefit.geometry.estimation import estimate_projective_dlt
+from candidefit.geometry.gauss_newton import CAMERA_STEP, refine_camera
+from candidefit.geometry.head_pose import head_pose as scaled_orthographic_pose
+
+if TYPE_CHECKING:
+    from candidefit.fit.result import FitResult
+
+__all__ = ["FitPose", "initial_camera", "camera_step", "degeneracy", "with_head_pose", "head_pose"]
+
+
+def _row(table: dict[type, Any], camera: Any) -> Any:
+    """The entry of ``table`` for the class of ``camera`` (or its nearest base class)."""
+    cls = camera if isinstance(camera, type) else type(camera)
+    return next(table[c] for c in cls.__mro__ if c in table)
+
+
+# --- the start camera ------------------------------------------------------------------------
+
+_START: dict[type, Callable[..., dict]] = {
+    WeakPerspectiveCamera: lambda **_: {},
+    PinholeCamera: lambda image_size, focal_length, principal_point, f: dict(
+        image_size=image_size, focal_length=focal_length, principal_point=principal_point,
+        focal_range=focal_bounds(image_size, f)),
+    ProjectiveCamera: lambda **_: {"validate": False},  # the Fitter checked the points
+}
+
+
+def initial_camera(kind: str, X: np.ndarray, f: np.ndarray, focal_length: float | None = None,
+                   principal_point: Any = None, image_size: Any = None) -> Camera:
+    """The start camera of ``kind`` for model points X (n, 3) seen at f (n, 2): its ``estimate``
+    with the options it takes (a pinhole camera's focal length kept within
+    :func:`candidefit.fit.checks.focal_bounds`)."""
+    cls = camera_class(kind)
+    options = _row(_START, cls)(image_size=image_size, focal_length=focal_length,
+                                principal_point=principal_point, f=f)
+    return cls.estimate(X, f, **options)
+
+
+# --- the camera step -------------------------------------------------------------------------
+
+def _dlt_step(camera: ProjectiveCamera, X: np.ndarray, x: np.ndarray) -> ProjectiveCamera:
+    """The normalised DLT on the current model points, unchecked (this camera when it fails)."""
+    try:
+        P = estimate_projective_dlt(X, x, validate=False)
+    except InputError:
+        return camera
+    return _unchecked(type(camera), P=_readonly(P))
+
+
+_STEP: dict[type, Callable[[Any, np.ndarray, np.ndarray], Any]] = {
+    WeakPerspectiveCamera: lambda cam, X, x: refine_camera(cam, X, x, CAMERA_STEP),
+    PinholeCamera: lambda cam, X, x: refine_camera(cam, X, x, CAMERA_STEP),
+    ProjectiveCamera: _dlt_step,
+}
+
+
+def camera_step(camera: Camera, X: np.ndarray, x: np.ndarray) -> Camera:
+    """The camera step of the paper's alternation: the camera minimising the landmark term of
+    Eq. 10 for fixed model points X (N, 3) seen at x (N, 2): the normalised DLT (projective), or
+    up to 5 damped Gauss–Newton steps from ``camera`` within its bounds
+    (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CAMERA_STEP``); ``camera``
+    itself when nothing better was found."""
+    return _row(_STEP, camera)(camera, X, x)
+
+
+# --- degeneracy ------------------------------------------------------------------------------
+
+def _pinhole_degeneracy(cam: PinholeCamera, X: np.ndarray) -> list[str]:
+    out = []
+    n_behind = int(np.count_nonzero(cam.depth(X) <= 0))
+    if n_behind:
+        out.append(f"{n_behind} of {len(X)} fitted model points are at or behind the camera")
+    if cam.estimate_focal and cam.focal_range is not None:
+        (lo, hi), fl = cam.focal_range, cam.focal_length
+        if not (lo * (1 + 1e-6) < fl < hi * (1 - 1e-6)):
+            out.append(f"the estimated focal length {fl:.4g} px reached the plausible range's bound "
+                       f"[{lo:.4g}, {hi:.4g}] px: the feature points do not determine it (give focal_length)")
+    return out
+
+
+def _projective_degeneracy(cam: ProjectiveCamera, X: np.ndarray) -> list[str]:
+    """The principal plane ``P[2] · [X; 1] = 0`` cuts through the points (P and -P are one
+    camera, so only a sign change across them counts)."""
+    depth = X @ cam.P[2, :3] + cam.P[2, 3]
+    n_neg = int(np.count_nonzero(depth <= 0))
+    if 0 < n_neg < len(X) or not (depth != 0).all():
+        return [f"the camera's principal plane cuts through the face: {min(n_neg, len(X) - n_neg)} of "
+                f"{len(X)} fitted model points lie on its other side (their projections pass through infinity)"]
+    return []
+
+
+_DEGENERACY: dict[type, Callable[[Any, np.ndarray], list[str]]] = {
+    WeakPerspectiveCamera: lambda cam, X: [],  # a positive scale never is
+    PinholeCamera: _pinhole_degeneracy,
+    ProjectiveCamera: _projective_degeneracy,
+}
+
+
+def degeneracy(camera: Camera, X: Any) -> list[str]:
+    """Why ``camera`` is implausible for the fitted model points X (N, 3), one message per
+    problem (the ``camera_degenerate`` warnings): points at or behind a pinhole camera, its
+    estimated focal length at a bound of its ``focal_range``, a projective camera's principal
+    plane through the face.
+
+    >>> cam = PinholeCamera([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], 500.0, [0.0, 0.0])
+    >>> degeneracy(cam, [[0.0, 0.0, 0.0], [0.1, 0.0, 2.0]])
+    ['1 of 2 fitted model points are at or behind the camera']
+    """
+    return _row(_DEGENERACY, camera)(camera, _points(X))
+
+
+# --- the head pose ---------------------------------------------------------------------------
+
+_OWN_POSE: dict[type, bool] = {WeakPerspectiveCamera: False, PinholeCamera: True, ProjectiveCamera: False}
+
+
+@dataclass(frozen=True, eq=False)
+class FitPose:
+    """The head pose of a fit: a calibrated pinhole ``camera`` (model to camera, OpenCV axes),
+    the head frame's ``yaw``, ``pitch``, ``roll`` (degrees, :data:`candidefit.fit.head_frame.R_HEAD`),
+    their ``standard_errors`` (degrees; None for a pinhole fit's own camera) and the
+    ``anisotropy`` of the scaled-orthographic pose (:mod:`candidefit.geometry.head_pose`)."""
+
+    camera: PinholeCamera
+    yaw: float
+    pitch: float
+    roll: float
+    standard_errors: tuple[float, float, float] | None = None
+    anisotropy: float | None = None
+
+    @classmethod
+    def of(cls, camera: PinholeCamera, standard_errors: Any = None, anisotropy: float | None = None) -> FitPose:
+        """The pose of ``camera``, its angles in the head frame."""
+        yaw, pitch, roll = (float(v) for v in head_angles(camera.R))
+        se = None if standard_errors is None else tuple(float(v) for v in standard_errors)
+        return cls(camera, yaw, pitch, roll, se, None if anisotropy is None else float(anisotropy))  # type: ignore[arg-type]
+
+    @property
+    def translation(self) -> np.ndarray:
+        """``t`` of ``X_cam = R X + t`` (model units)."""
+        return self.camera.t
+
+    def to_camera(self, v: Any) -> np.ndarray:
+        """Points (N, 3) of the model in camera coordinates, ``R·v + t`` (OpenCV: x right, y down, z forward)."""
+        return np.asarray(v, dtype=float) @ self.camera.R.T + self.camera.t
+
+    def to_dict(self) -> dict:
+        """The JSON form (a result's ``pose``): the camera's entries, the head angles,
+        ``frontal_tilt_deg``, ``standard_errors`` (by angle, or None) and ``anisotropy``."""
+        d = {k: v for k, v in self.camera.to_dict().items() if k not in ("estimate_focal", "focal_range")}
+        d.update(yaw=self.yaw, pitch=self.pitch, roll=self.roll, frontal_tilt_deg=FRONTAL_TILT_DEG)
+        se = self.standard_errors
+        d["standard_errors"] = None if se is None else dict(zip(("yaw", "pitch", "roll"), se, strict=True))
+        d["anisotropy"] = self.anisotropy
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> FitPose:
+        """The pose of a :meth:`to_dict` output (None in JSON is NaN)."""
+        se, aniso = d.get("standard_errors"), d.get("anisotropy")
+
+        def num(v: Any) -> float:
+            return float("nan") if v is None else float(v)
+
+        se = None if se is None else [num(se[k]) for k in ("yaw", "pitch", "roll")]
+        return cls.of(PinholeCamera.from_dict(d), se, None if aniso is None else num(aniso))
+
+
+def _pose_focal(result: FitResult, landmarks: np.ndarray) -> tuple[float, tuple[float, float]]:
+    """Focal length and principal point of the lifted pose: the given focal length or
+    ``max(width, height)`` (about 53°), the image centre; without an image a face filling about
+    a quarter of the frame, centred."""
+    if result.image_size is not None:
+        w, h = result.image_size
+        return result.focal_length or float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)
+    pp = tuple(float(v) for v in landmarks.mean(axis=0))
+    return result.focal_length or 4.0 * float(np.ptp(landmarks, axis=0).max()), pp  # type: ignore[return-value]
+
+
+def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, str | None]:
+    """The pose camera itself, or the scaled-orthographic pose of ``mesh.rigid_points`` (their
+    finite rows; else the fitted model points) seen at the feature points, or why there is none."""
+    X, x = result.mesh.rigid_points, result.mesh.landmarks
+    if X is None:
+        X = result.mesh.model_points
+        if X is None:
+            return None, "the result has no fitted model points"
+    if _row(_OWN_POSE, result.camera):
+        return FitPose.of(result.camera), None  # type: ignore[arg-type]  # a pinhole camera
+    if not result.finite:
+        return None, "the fit is not finite"
+    keep = np.all(np.isfinite(X), axis=1)
+    X, x = X[keep], x[keep]
+    f, pp = _pose_focal(result, x)
+    try:
+        with numeric_warnings(numeric):
+            pose = scaled_orthographic_pose(X, x, f, pp, frame=R_HEAD, se_factor=SE_INFLATION,
+                                            se_floor_deg=SE_FLOOR_DEG)
+    except (CandidefitError, np.linalg.LinAlgError) as exc:  # degenerate: no pose; the fit stands
+        depth = float(np.ptp(X[:, 2])) if len(X) else 0.0
+        return None, (f"no scaled-orthographic pose fits the {len(X)} rigid model points (depth extent "
+                      f"{depth:.3g} model units; the neutral face's feature points span about 0.5): {exc}")
+    if not (np.all(np.isfinite(pose.standard_errors)) and np.all(np.isfinite(pose.camera.t))):
+        return None, f"the scaled-orthographic pose of the {len(X)} rigid model points is not finite"
+    return FitPose.of(pose.camera, pose.standard_errors, pose.anisotropy), None
+
+
+def head_pose(result: FitResult) -> tuple[FitPose | None, tuple[FitWarning, ...]]:
+    """The head pose of ``result`` and its warnings (``no_head_pose`` saying why there is none,
+    ``face_turned_away``, ``pose_unreliable``, the estimate's ``numerical_warning``).
+
+    A calibrated pinhole camera is its own pose. Otherwise the scaled-orthographic pose of the
+    fitted face without expression at the non-contour feature points
+    (:func:`candidefit.geometry.head_pose.head_pose`), lifted to a pinhole camera with the given
+    focal length, else ``max(width, height)``, the principal point at the image centre. A general
+    projective camera's RQ decomposition is no head pose: its 11 degrees of freedom absorb shape
+    and can mirror depth.
+    """
+    numeric: list[str] = []
+    pose, error = _estimated_pose(result, numeric)
+    return pose, tuple(pose_checks(pose, error, numeric))
+
+
+def with_head_pose(result: FitResult) -> FitResult:
+    """``result`` with its head pose (:func:`head_pose`) in ``pose`` and its warnings appended to
+    ``warnings``: what :class:`~candidefit.fit.fitter.Fitter` does where it makes a result."""
+    pose, warns = head_pose(result)
+    return replace(result, pose=pose, warnings=tuple(result.warnings) + warns)
