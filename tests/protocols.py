@@ -1,5 +1,6 @@
 """What ``isinstance`` against a ``runtime_checkable`` Protocol does not check: that each of the
-protocol's methods is there with the protocol's parameters (names, kinds, defaults present) and
+protocol's methods is there with the protocol's parameters (names, kinds, defaults present; an
+implementation may add keyword-only ones with a default) and
 each class attribute with its annotated type (``isinstance`` only looks for the names)."""
 
 from __future__ import annotations
@@ -11,6 +12,13 @@ import typing
 def _params(fn) -> list[tuple[str, object, bool]]:
     return [(p.name, p.kind, p.default is inspect.Parameter.empty)
             for p in inspect.signature(fn).parameters.values()]
+
+
+def _compatible(want: list, got: list) -> bool:
+    """``got`` has the parameters ``want``, then only keyword-only ones with a default (a call
+    by the protocol's parameters still works)."""
+    return got[:len(want)] == want and all(kind is inspect.Parameter.KEYWORD_ONLY and not required
+                                           for _, kind, required in got[len(want):])
 
 
 def protocol_mismatches(obj: object, proto: type) -> list[str]:
@@ -30,7 +38,7 @@ def protocol_mismatches(obj: object, proto: type) -> list[str]:
             out.append(f"{name}: a {type(got).__name__}, not a {type(want).__name__}")
         elif isinstance(want, property):
             continue
-        elif _params(getattr(proto, name)) != _params(getattr(cls, name)):
+        elif not _compatible(_params(getattr(proto, name)), _params(getattr(cls, name))):
             out.append(f"{name}{inspect.signature(getattr(cls, name))} is not {name}"
                        f"{inspect.signature(getattr(proto, name))}")
     return out

@@ -117,10 +117,10 @@ def test_muct_slice_rows_are_the_library_fits(scheduler, muct_slice, model, tmp_
         f = data.faces[k]
         res = fitters.get(f.scheme(scheme)).fit(f.landmarks, image_size=f.image_size)
         row = faces.iloc[k]
-        assert [row[c] for c in shape_cols] == pytest.approx(res.shape.tolist(), abs=1e-12)
-        assert [row[c] for c in anim_cols] == pytest.approx(res.animation.tolist(), abs=1e-12)
-        assert row.e_flip == res.e_flip and row.mse_px2 == pytest.approx(res.mse_px2, rel=1e-12)
-        assert row.yaw_deg == pytest.approx(res.pose_dict()["yaw"], abs=1e-9)
+        assert [row[c] for c in shape_cols] == pytest.approx(res.parameters.s.tolist(), abs=1e-12)
+        assert [row[c] for c in anim_cols] == pytest.approx(res.parameters.a.tolist(), abs=1e-12)
+        assert row.e_flip == res.diagnostics.e_flip and row.mse_px2 == pytest.approx(res.diagnostics.mse_px2, rel=1e-12)
+        assert row.yaw_deg == pytest.approx(res.pose.to_dict()["yaw"], abs=1e-9)
     assert faces.converged.all() and (faces.e_flip == 0).all()
 
     # the same command again: nothing to do, the same dataset
@@ -386,9 +386,9 @@ def test_unit_rows_are_the_library_fits(muct_slice, shared_dir, model):
     for r, f in zip(rows, faces, strict=True):
         res = fitters.get(f.scheme(muct68())).fit(f.landmarks, image_size=f.image_size)
         assert r["error"] is None and r["face"] == 0 and r["line"] == f.line
-        assert [r[f"SU{k}"] for k in range(14)] == res.shape.tolist()
-        assert [r[a] for a in model.animation_unit_ids] == res.animation.tolist()
-        assert r["e_flip"] == res.e_flip and r["mse_px2"] == res.mse_px2
+        assert [r[f"SU{k}"] for k in range(14)] == res.parameters.s.tolist()
+        assert [r[a] for a in model.animation_unit_ids] == res.parameters.a.tolist()
+        assert r["e_flip"] == res.diagnostics.e_flip and r["mse_px2"] == res.diagnostics.mse_px2
         assert r["box_x0"] == np.nanmin(f.landmarks[:, 0]) and r["box_y1"] == np.nanmax(f.landmarks[:, 1])
     assert any(not f.available.all() for f in faces)  # sub-schemes were used
     skipped = units[-1].rows(state, config)

@@ -10,8 +10,8 @@ import pytest
 
 from candidefit.batch.plan import plan_units
 from candidefit.batch.work import BatchConfig, WorkerState
+from candidefit.fit.camera_step import FitPose
 from candidefit.fit.fitter import Fitters
-from candidefit.geometry.cameras import PinholeCamera
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def chunk(shared_dir):
 
 def test_one_pose_dict_and_one_fitter_lookup(chunk, model, monkeypatch):
     calls = {"pose": 0, "get": 0}
-    pose_dict, get = PinholeCamera.pose_dict, Fitters.get
+    pose_dict, get = FitPose.to_dict, Fitters.get
 
     def counted_pose(self):
         calls["pose"] += 1
@@ -32,7 +32,7 @@ def test_one_pose_dict_and_one_fitter_lookup(chunk, model, monkeypatch):
         calls["get"] += 1
         return get(self, *a, **k)
 
-    monkeypatch.setattr(PinholeCamera, "pose_dict", counted_pose)
+    monkeypatch.setattr(FitPose, "to_dict", counted_pose)
     monkeypatch.setattr(Fitters, "get", counted_get)
     state = WorkerState(model)
     rows = chunk.rows(state, BatchConfig())
@@ -45,14 +45,14 @@ def test_one_pose_dict_and_one_fitter_lookup(chunk, model, monkeypatch):
     assert calls["get"] == len(sets)
 
 
-def test_pose_dict_is_made_once_and_handed_out_as_copies(chunk, model):
+def test_pose_dicts_are_copies(chunk, model):
     state = WorkerState(model)
     lm = chunk.landmarks[0]
     res = state.muct_fitter(np.all(np.isfinite(lm), axis=1), BatchConfig().options).fit(lm, image_size=(480, 640))
-    a, b = res.pose_dict(), res.pose_dict()
+    a, b = res.pose.to_dict(), res.pose.to_dict()
     assert a == b and a is not b and a["rotation"] is not b["rotation"]
     a["rotation"][0][0] = 99.0
-    assert res.pose_dict() == b
+    assert res.pose.to_dict() == b
 
 
 def test_local_cluster_workers_run_without_the_profiler(dask_env_skip):

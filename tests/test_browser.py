@@ -146,11 +146,11 @@ def test_the_jaw_drop_slider_changes_the_mouth_region_only(photo_page, einstein,
     jaw = model.animation_unit_index("AUV11")
     moved = np.flatnonzero(np.abs(model.A[:, jaw].reshape(-1, 3)).sum(axis=1))
     tris = model.triangles[np.isin(model.triangles, moved).any(axis=1)]
-    a = np.array(face.result.animation, dtype=float)
+    a = np.array(face.result.parameters.a, dtype=float)
     a_top = a.copy()
     a_top[jaw] = top
     cam = face.result.camera
-    pts = np.vstack([cam.project(model.deform(face.result.shape, x))[np.unique(tris)] for x in (a, a_top)])
+    pts = np.vstack([cam.project(model.deform(face.result.parameters.s, x))[np.unique(tris)] for x in (a, a_top)])
     (x0, y0), (x1, y1) = photo_page.to_canvas(np.array([pts.min(axis=0), pts.max(axis=0)]))
     region = np.zeros_like(changed)
     region[max(int(y0) - 3, 0):int(y1) + 4, max(int(x0) - 3, 0):int(x1) + 4] = True
@@ -167,7 +167,7 @@ def test_the_frame_slider_drives_the_pose_and_units(browser, einstein, tmp_path,
     page = opened.page
     try:
         assert opened.errors == [] and opened.load_s < MAX_LOAD_S
-        roll0 = einstein[1].result.pose_dict()["roll"]
+        roll0 = einstein[1].result.pose.to_dict()["roll"]
 
         def shown_roll() -> float:
             return float(page.locator("#info-pose").text_content().split("/")[2].split()[0])

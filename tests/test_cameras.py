@@ -320,13 +320,13 @@ def test_dict_is_json_and_round_trips(cam):
         np.testing.assert_allclose((d["yaw"], d["pitch"], d["roll"]), (25, -10, 5), atol=1e-9)
 
 
-def test_pose_dict_contents():
-    d = FRONT.pose_dict()
+def test_to_dict_contents():
+    d = FRONT.to_dict()
     assert d["focal_length"] == 1000.0 and d["translation"] == [0.0, 0.0, 10.0]
     assert np.allclose([d["yaw"], d["pitch"], d["roll"]], 0.0)
-    w = WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).pose_dict()
+    w = WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).to_dict()
     assert w["scale"] == 3.0 and w["translation"] == [1.0, 2.0]
-    a = ProjectiveCamera(WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).matrix).pose_dict()
+    a = ProjectiveCamera(WeakPerspectiveCamera(FRONTAL_RVEC, 3.0, [1, 2]).matrix).to_dict()
     assert a["rvec"] is None  # affine camera: no K R t decomposition
 
 
@@ -489,7 +489,9 @@ def test_estimate_pinhole_recovers_pose(pose):
     x = cam.project(X)
     est = estimate_pinhole(X, x, 800.0, cam.principal_point)
     assert not est.estimate_focal
-    np.testing.assert_allclose(est.params, cam.params, atol=1e-6)
+    # rotations, not vectors: a frontal face's rvec is ±π about x, either way
+    np.testing.assert_allclose(est.R, cam.R, atol=1e-6)
+    np.testing.assert_allclose(est.t, cam.t, atol=1e-6)
     np.testing.assert_allclose(euler_from_rotation(est.R), pose, atol=1e-6)
     assert reprojection_rmse(est, X, x) < 1e-6
 
@@ -572,11 +574,13 @@ def test_cameras_implement_the_protocol(cam):
 def test_weak_estimate_recovers_camera():
     cam = WeakPerspectiveCamera(pose_rvec(-30, 15, -8), 140.0, [300.0, 260.0])
     X, x = exact_points(cam)
-    est = WeakPerspectiveCamera.estimate(X, x, image_size=(640, 480), focal_length=5.0, validate=False)
+    est = WeakPerspectiveCamera.estimate(X, x)
     assert type(est) is WeakPerspectiveCamera
     np.testing.assert_allclose(est.params, cam.params, atol=1e-9)
     with pytest.raises(InputError, match="at least 4"):
         WeakPerspectiveCamera.estimate(X[:3], x[:3])
+    with pytest.raises(TypeError, match="focal_length"):  # no keyword it would ignore
+        WeakPerspectiveCamera.estimate(X, x, focal_length=5.0)
 
 
 def test_pinhole_estimate_recovers_camera_with_image_centre():
@@ -619,11 +623,13 @@ def test_projective_estimate_recovers_camera():
     _, _, _, P = synthetic_camera()
     X, x = exact_points(ProjectiveCamera(P))
     for validate in (True, False):
-        est = ProjectiveCamera.estimate(X, x, image_size=(640, 480), focal_length=3.0, validate=validate)
+        est = ProjectiveCamera.estimate(X, x, validate=validate)
         a, b = est.P / np.linalg.norm(est.P), P / np.linalg.norm(P)
         assert np.abs(a - np.sign(np.sum(a * b)) * b).max() < 1e-8
     with pytest.raises(InputError, match="at least 6"):
         ProjectiveCamera.estimate(X[:5], x[:5])
+    with pytest.raises(TypeError, match="image_size"):
+        ProjectiveCamera.estimate(X, x, image_size=(640, 480))
 
 
 @pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
@@ -679,13 +685,15 @@ def test_stepped_clips_focal_length_and_rejects_invalid_steps():
     assert np.linalg.matrix_rank(proj.stepped(-proj.params).P) == 0
 
 
-@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
-def test_residuals_are_projection_minus_points(cam):
-    X = head_points(9)
-    x = cam.project(X) + RNG.normal(size=(9, 2))
-    r = cam.residuals(X, x)
-    assert r.shape == (18,)
-    np.testing.assert_array_equal(r, (cam.project(X) - x).ravel())
+def test_decomposed_projective_camera_has_the_pinhole_camera_coordinates():
+    X = head_points(10)
+    pin = PinholeCamera(pose_rvec(25, -10, 5), [0.1, -0.2, 8.0], 900.0, [319.5, 239.5])
+    _, R, t = decompose_projective(-3.0 * pin.matrix)  # any scale, either sign
+    np.testing.assert_allclose(X @ R.T + t, X @ pin.R.T + pin.t, atol=1e-10)
+    np.testing.assert_allclose((X @ R.T + t)[:, 2], pin.depth(X), atol=1e-10)
+    weak = WeakPerspectiveCamera(pose_rvec(25, -10, 5), 120.0, [320.0, 240.0])
+    with pytest.raises(InputError, match="not a finite camera"):
+        decompose_projective(weak.matrix)
 
 
 @pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
@@ -702,89 +710,6 @@ def test_linearize_matches_finite_differences(cam):
     # the Jacobian of stepped() is the same: a small step moves the projections by J delta
     d = RNG.normal(scale=1e-6, size=cam.n_params)
     np.testing.assert_allclose(cam.stepped(d).project(X) - x, Jp @ d, rtol=1e-3, atol=1e-9)
-
-
-@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
-def test_reestimated_lowers_reprojection_error(cam):
-    X, x = exact_points(cam, 30)
-    rng = np.random.default_rng(5)
-    # perturb: pose by ~1e-2 rad / units, the rest by 1e-3 relative
-    d = rng.normal(size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0) * 1e-3
-    bad = cam.stepped(d)
-    e0 = reprojection_rmse(bad, X, x)
-    assert e0 > 0.1
-    new = bad.reestimated(X, x)
-    assert type(new) is type(cam)
-    assert reprojection_rmse(new, X, x) < 1e-3 * e0
-    # exact data: nothing to gain, the camera is kept
-    assert reprojection_rmse(cam.reestimated(X, x), X, x) < 1e-6
-
-
-def test_projective_reestimated_keeps_camera_when_dlt_fails():
-    cam = cameras()[-1]
-    X = np.outer(np.linspace(-1, 1, 8), [0.3, 0.5, 0.2]) + [0.1, 0.0, 0.2]  # collinear: no unique DLT
-    assert cam.reestimated(X, cam.project(X)) is cam
-
-
-def test_to_camera_coordinates():
-    X = head_points(10)
-    pin = PinholeCamera(pose_rvec(25, -10, 5), [0.1, -0.2, 8.0], 900.0, [319.5, 239.5])
-    Xc = pin.to_camera_coordinates(X)
-    np.testing.assert_allclose(Xc, X @ pin.R.T + pin.t, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(Xc[:, 2], pin.depth(X), atol=1e-14)
-    # the projective camera of the same matrix (any scale) has the same camera coordinates
-    np.testing.assert_allclose(ProjectiveCamera(-3.0 * pin.matrix).to_camera_coordinates(X), Xc, atol=1e-10)
-    # weak perspective: R X + [t / s, 0], so that s times its xy is the projection
-    weak = WeakPerspectiveCamera(pose_rvec(25, -10, 5), 120.0, [320.0, 240.0])
-    Wc = weak.to_camera_coordinates(X)
-    np.testing.assert_allclose(Wc[:, 2], X @ weak.R[2], atol=1e-14)
-    np.testing.assert_allclose(weak.scale * Wc[:, :2], weak.project(X), atol=1e-10)
-    with pytest.raises(InputError, match="not a finite camera"):
-        ProjectiveCamera(weak.matrix).to_camera_coordinates(X)
-
-
-@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
-def test_pose_camera(cam):
-    if cam.kind == "pinhole":
-        assert cam.pose_camera() is cam
-    else:
-        assert cam.pose_camera() is None
-
-
-@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
-def test_degeneracy_empty_for_good_camera(cam):
-    assert cam.degeneracy(head_points(20), (640, 480)) == []
-
-
-def test_degeneracy_flags_principal_plane_and_points_behind():
-    X = head_points(20)
-    pin = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 0.1], 900.0, [319.5, 239.5])
-    n_behind = int(np.count_nonzero(pin.depth(X) <= 0))
-    assert 0 < n_behind < 20
-    msgs = pin.degeneracy(X)
-    assert msgs == [f"{n_behind} of 20 fitted model points are at or behind the camera"]
-    # all behind: still flagged for the pinhole camera
-    back = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, -5.0], 900.0, [319.5, 239.5])
-    assert back.degeneracy(X) == ["20 of 20 fitted model points are at or behind the camera"]
-    # the projective camera: only a principal plane through the points counts (P ~ -P)
-    cut = ProjectiveCamera(pin.matrix)
-    (msg,) = cut.degeneracy(X)
-    assert "principal plane cuts through the face" in msg
-    assert msg.split(": ")[1].startswith(f"{min(n_behind, 20 - n_behind)} of 20")
-    assert ProjectiveCamera(back.matrix).degeneracy(X) == []
-    assert ProjectiveCamera(-back.matrix).degeneracy(X) == []
-
-
-def test_degeneracy_flags_focal_length_at_bound():
-    X = head_points(20)
-    cam = PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 8.0], 1800.0, [0, 0], estimate_focal=True,
-                        focal_range=(450.0, 1800.0))
-    (msg,) = cam.degeneracy(X, (640, 480))
-    assert msg.startswith("the estimated focal length 1800 px reached the plausible range's bound [450, 1800]")
-    inside = cam.stepped([0, 0, 0, 0, 0, 0, -100.0])
-    assert inside.degeneracy(X) == []
-    # a known focal length has no bound to reach
-    assert PinholeCamera(FRONTAL_RVEC, [0.0, 0.0, 8.0], 1800.0, [0, 0], focal_range=(450.0, 1800.0)).degeneracy(X) == []
 
 
 @pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
@@ -869,7 +794,7 @@ def test_normalized_rotvec_same_rotation_within_pi():
 
 @pytest.mark.parametrize("cls", [WeakPerspectiveCamera, PinholeCamera])
 def test_camera_rvec_normalised_where_produced(cls):
-    """Construction, normalized() and JSON (to_dict, from_dict, pose_dict) give |rvec| <= π; the
+    """Construction, normalized() and JSON (to_dict, from_dict) give |rvec| <= π; the
     optimisers' iterates (with_params, stepped) keep the vector as given."""
     far = np.array([3.0, 0.5, 0.4])  # |r| = 3.07, just below π
     cam = (WeakPerspectiveCamera(far, 1.0, [0.0, 0.0]) if cls is WeakPerspectiveCamera
@@ -888,7 +813,7 @@ def test_camera_rvec_normalised_where_produced(cls):
     assert np.linalg.norm(d["rvec"]) <= math.pi
     back = camera_from_dict(json.loads(json.dumps(d)))
     assert np.linalg.norm(back.rvec) <= math.pi
-    assert np.linalg.norm(back.pose_dict()["rvec"]) <= math.pi
+    assert np.linalg.norm(back.to_dict()["rvec"]) <= math.pi
     np.testing.assert_allclose(back.R, raw.R, atol=1e-14)
     wrapped = dataclasses.replace(cam, rvec=far * (1 + 2 * math.pi / np.linalg.norm(far)))
     np.testing.assert_allclose(wrapped.rvec, far, atol=1e-14)
@@ -974,7 +899,8 @@ class _CountingSolve:
 @pytest.mark.parametrize("cam", cameras()[:2], ids=CAMERA_IDS[:2])
 def test_camera_step_rule_is_five_solves(cam):
     """The alternation's camera step: exactly 5 damped solves (accepted or not), and
-    ``reestimated`` is that loop."""
+    :func:`candidefit.fit.camera_step.camera_step` is that loop."""
+    from candidefit.fit.camera_step import camera_step
     from candidefit.geometry.gauss_newton import CAMERA_STEP, refine_camera
 
     X, x, rng = _noisy(cam, noise=3.0)
@@ -982,7 +908,7 @@ def test_camera_step_rule_is_five_solves(cam):
     count = _CountingSolve()
     ours = refine_camera(start, X, x, CAMERA_STEP, solve=count)
     assert count.calls == 5
-    np.testing.assert_array_equal(ours.params, start.reestimated(X, x).params)
+    np.testing.assert_array_equal(ours.params, camera_step(start, X, x).params)
     assert reprojection_rmse(ours, X, x) < reprojection_rmse(start, X, x)
 
 

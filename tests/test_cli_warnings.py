@@ -203,6 +203,6 @@ def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
     assert "yaw/pitch/roll" in line and "nan" not in line
     deep = dataclasses.replace(face.result, mesh=dataclasses.replace(  # flat rigid points: no pose
         face.result.mesh, rigid_points=face.result.mesh.rigid_points * [1.0, 1.0, 0.0]))
-    assert not deep.has_pose
+    assert deep.pose is None
     line = _face_line(0, dataclasses.replace(face, result=deep))
     assert "no head pose" in line and "yaw/pitch/roll" not in line and "nan" not in line

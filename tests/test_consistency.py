@@ -169,6 +169,6 @@ def test_head_pose_matches_pose_dict(model):
     for f in faces:
         for method in ("DLT-S-lambda", "A6-WP"):
             r = fit_landmarks(f.landmarks, f.scheme(s), model, image_size=f.image_size, method=method)
-            ref = r.pose_dict()
+            ref = r.pose.to_dict()
             got = head_pose(r)
             np.testing.assert_allclose(got, (ref["yaw"], ref["pitch"], ref["roll"]), atol=0.02)

@@ -9,15 +9,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import pickle
+import types
 import warnings
 
 import numpy as np
 import pytest
 
 from candidefit import geometry as cams
-from candidefit.errors import FitError, InputError
+from candidefit.errors import InputError
 from candidefit.evaluation.synthetic import SyntheticConfig, generate_faces
 from candidefit.fit import options
+from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.checks import FOCAL_RANGE, WARNING_CODES, FitWarning
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.fitting import fit_landmarks
@@ -48,7 +50,7 @@ def f10(pts):
 
 
 def _codes(r: FitResult) -> set[str]:
-    return set(r.warning_codes)
+    return {w.code for w in r.warnings}
 
 
 def _no_runtime_warning(fn, *a, **k):
@@ -85,13 +87,13 @@ def test_annotated_photos_fit_without_warnings(model, pts, method):
     default's (A, A-WP, DLT: their unregularised shapes are distorted)."""
     for name, (f, size) in pts.items():
         r = fit_landmarks(f, "ibug68", model, image_size=size, method=method)
-        assert set(r.warning_codes) <= _allowed(method), (name, r.warnings)
-        assert ("mesh_folded" in r.warning_codes) == (r.e_flip > 0)
-        assert r.finite and r.converged and r.has_pose, (name, r.warnings)
-        if "pose_unreliable" in r.warning_codes:
+        assert {w.code for w in r.warnings} <= _allowed(method), (name, r.warnings)
+        assert ("mesh_folded" in [w.code for w in r.warnings]) == (r.diagnostics.e_flip > 0)
+        assert r.finite and r.diagnostics.converged and r.pose is not None, (name, r.warnings)
+        if "pose_unreliable" in [w.code for w in r.warnings]:
             default = fit_landmarks(f, "ibug68", model, image_size=size)
-            assert _angle_deg(r.pose_camera.R, default.pose_camera.R) > 5.0, (name, r.warnings)
-        assert r.camera_vertices().shape == (model.n_vertices, 3)
+            assert _angle_deg(r.pose.camera.R, default.pose.camera.R) > 5.0, (name, r.warnings)
+        assert r.pose.to_camera(r.mesh.v_hat).shape == (model.n_vertices, 3)
 
 
 def test_annotated_photos_pinhole_fits_without_warnings(model, pts):
@@ -112,11 +114,11 @@ def test_synthetic_faces_fit_without_warnings(model, scheme):
             for method in METHODS:
                 r = fit_landmarks(face.landmarks_at(noise), scheme, model, image_size=face.image_size,
                                   method=method, contour="fixed")
-                assert set(r.warning_codes) <= PLAUSIBILITY, (face.index, noise, method, r.warnings)
-                assert ("mesh_folded" in r.warning_codes) == (r.e_flip > 0)
-                if "pose_unreliable" in r.warning_codes:
+                assert {w.code for w in r.warnings} <= PLAUSIBILITY, (face.index, noise, method, r.warnings)
+                assert ("mesh_folded" in [w.code for w in r.warnings]) == (r.diagnostics.e_flip > 0)
+                if "pose_unreliable" in [w.code for w in r.warnings]:
                     assert method != "DLT-S-lambda", (face.index, noise, method, r.warnings)
-                    assert _angle_deg(r.pose_camera.R, face.camera.R) > 4.0, (face.index, method, r.warnings)
+                    assert _angle_deg(r.pose.camera.R, face.camera.R) > 4.0, (face.index, method, r.warnings)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,8 +138,9 @@ def test_one_landmark_moved_150_px_warns_of_folds_units_and_the_landmark(model, 
     f, size = pts[photo]
     r = fit_landmarks(_moved(f, 30, [0.0, 150.0]), "ibug68", model, image_size=size)
     by_code = {w.code: w.message for w in r.warnings}
-    assert r.e_flip > 0 and by_code["mesh_folded"].startswith(f"{r.e_flip} triangles of the fitted mesh turned")
-    p = np.r_[r.shape, r.animation]
+    flips = r.diagnostics.e_flip
+    assert flips > 0 and by_code["mesh_folded"].startswith(f"{flips} triangles of the fitted mesh turned")
+    p = np.r_[r.parameters.s, r.parameters.a]
     ids = model.shape_unit_ids + model.animation_unit_ids
     far = [ids[i] for i in np.flatnonzero(np.abs(p[:model.n_shape_units]) > 4)]
     assert far and all(f"{u} = " in by_code["extreme_units"] for u in far)
@@ -151,8 +154,8 @@ def test_duplicated_points_fold_and_warn(model, pts):
     g = f.copy()
     g[22:27] = f[17:22]
     r = fit_landmarks(g, "ibug68", model, image_size=size)
-    assert r.e_flip > 0
-    assert f"mesh_folded: {r.e_flip} triangles of the fitted mesh turned by more than 90° (folded): " \
+    assert r.diagnostics.e_flip > 0
+    assert f"mesh_folded: {r.diagnostics.e_flip} triangles of the fitted mesh turned by more than 90° (folded): " \
            "a misplaced or duplicated landmark?" in r.warnings
 
 
@@ -189,19 +192,17 @@ def _random_points(seed, n=68, size=400):
     return np.random.default_rng(seed).uniform(0, size, (n, 2))
 
 
-def test_no_head_pose_is_a_warning_and_camera_vertices_raise_fit_error(model, f10):
+def test_no_head_pose_is_a_warning_saying_why(model, f10):
     # the rigid (pose) points flattened onto a plane: no pose can be read off
     good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
-    flat = dataclasses.replace(good, mesh=dataclasses.replace(
-        good.mesh, rigid_points=good.mesh.rigid_points * [1.0, 1.0, 0.0]))
+    flat = with_head_pose(dataclasses.replace(good, pose=None, warnings=(), mesh=dataclasses.replace(
+        good.mesh, rigid_points=good.mesh.rigid_points * [1.0, 1.0, 0.0])))
     for seed in (0, 3):  # random points: a pose, but marked unreliable (and the fit as not a face)
         rnd = fit_landmarks(_random_points(seed), "ibug68", model, image_size=(400, 400), method="DLT-S")
         assert {"pose_unreliable", "large_reprojection_error"} <= _codes(rnd), rnd.warnings
     for r in (flat,):
-        assert r.pose_camera is None and r.pose_dict() is None and not r.has_pose
-        assert "no_head_pose" in _codes(r) and "coplanar" in r.pose_error
-        with pytest.raises(FitError, match="no head pose"):
-            r.camera_vertices()
+        assert r.pose is None and "no_head_pose" in _codes(r)
+        assert "coplanar" in next(w.message for w in r.warnings if w.code == "no_head_pose")
         d = r.to_dict()
         assert d["pose"] is None and "no_head_pose" in d["warning_codes"]
         json.dumps(d, allow_nan=False)
@@ -223,15 +224,13 @@ def test_obama_biden_dlt_s_do_not_crash(model, shared_dir, tmp_path):
         fit = fit_image(shared_dir / "images" / name, det, model=model, method="DLT-S")
         r = fit.faces[0].result
         assert r.finite
-        poses[name] = r.has_pose
-        if r.has_pose:
-            assert r.camera_vertices().shape == (model.n_vertices, 3)
+        poses[name] = r.pose is not None
+        if r.pose is not None:
+            assert r.pose.to_camera(r.mesh.v_hat).shape == (model.n_vertices, 3)
         else:
             assert "no_head_pose" in _codes(r)
-            with pytest.raises(FitError):
-                r.camera_vertices()
         d = write_outputs(fit, tmp_path, model=model)
-        assert len(d["outputs"]["meshes"]) == (2 if r.has_pose else 0)
+        assert len(d["outputs"]["meshes"]) == (2 if r.pose is not None else 0)
         assert json.loads((tmp_path / f"{name[:-4]}.json").read_text())["faces"][0]["pose"] == d["faces"][0]["pose"]
     assert poses["biden.jpg"]  # (obama.jpg had none with the solver of Dec 2026: DLT-S made it 11 units deep)
 
@@ -260,7 +259,7 @@ def test_mirrored_points_face_turned_away(model, f10):
     mirrored = f10.copy()
     mirrored[:, 0] = IMAGE_0010[0] - 1 - mirrored[:, 0]  # x mirrored, same point order
     r = fit_landmarks(mirrored, "ibug68", model, image_size=IMAGE_0010)
-    assert abs(r.pose_dict()["yaw"]) > 90 and "face_turned_away" in _codes(r)
+    assert abs(r.pose.to_dict()["yaw"]) > 90 and "face_turned_away" in _codes(r)
 
 
 def test_pinhole_focal_length_is_bounded(model, scheme):
@@ -286,8 +285,8 @@ def test_non_finite_result_is_not_converged(model, f10, monkeypatch):
 
     monkeypatch.setattr(Fitter, "_run", broken)
     r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
-    assert not r.converged and not r.finite and "non_finite" in _codes(r)
-    assert not r.has_pose and r.pose_error == "the fit is not finite"
+    assert not r.diagnostics.converged and not r.finite and "non_finite" in _codes(r)
+    assert r.pose is None and "no_head_pose: the fit is not finite" in r.warnings
     d = r.to_dict()
     assert d["finite"] is False and d["converged"] is False
     json.dumps(d, allow_nan=False)
@@ -313,14 +312,14 @@ def test_warnings_are_coded_strings(model, f10):
         assert w.code in WARNING_CODES and str(w) == f"{w.code}: {w.message}"
         assert pickle.loads(pickle.dumps(w)) == w and pickle.loads(pickle.dumps(w)).code == w.code
     d = r.to_dict()
-    assert d["warnings"] == [str(w) for w in r.warnings] and d["warning_codes"] == list(r.warning_codes)
+    assert d["warnings"] == [str(w) for w in r.warnings] and d["warning_codes"] == [w.code for w in r.warnings]
     with pytest.raises(ValueError):
         FitWarning("no_such_code", "x")
 
 
 def test_not_converged_is_coded(model, f10):
     r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010, max_iterations=1, tol=0.0)
-    assert not r.converged and "not_converged" in _codes(r) and r.finite
+    assert not r.diagnostics.converged and "not_converged" in _codes(r) and r.finite
 
 
 # ---------------------------------------------------------------------------------------------
@@ -343,7 +342,7 @@ def test_tiny_and_huge_coordinates(model, f10):
     # a face of 0.1 px in pixel coordinates still fits, to the same relative error
     r0 = fit_landmarks(f10, "ibug68", model, method="A6-WP")
     small = fit_landmarks((f10 - f10.mean(0)) * 1e-3, "ibug68", model, method="A6-WP")
-    assert small.reprojection_rmse_px / 1e-3 == pytest.approx(r0.reprojection_rmse_px, rel=1e-6)
+    assert small.diagnostics.reprojection_rmse_px / 1e-3 == pytest.approx(r0.diagnostics.reprojection_rmse_px, rel=1e-6)
 
 
 def test_degenerate_geometry_messages_name_the_check(model, f10):
@@ -382,16 +381,16 @@ def test_landmarks_none_ragged_wrong_shape_inf_few(model, f10, scheme):
 def test_wide_integer_and_float32_landmarks_fit(model, f10, dtype):
     r = fit_landmarks(np.round(f10).astype(dtype), "ibug68", model, image_size=IMAGE_0010)
     ref = fit_landmarks(np.round(f10).astype(float), "ibug68", model, image_size=IMAGE_0010)
-    assert r.mse_px2 == pytest.approx(ref.mse_px2, rel=1e-6) and r.warnings == ()
+    assert r.diagnostics.mse_px2 == pytest.approx(ref.diagnostics.mse_px2, rel=1e-6) and r.warnings == ()
 
 
 def test_bad_initial_fixed_shape_image_size_model(model, f10):
     good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
-    nan = dataclasses.replace(good, parameters=dataclasses.replace(good.parameters, shape=np.full(14, np.nan)))
+    nan = dataclasses.replace(good, parameters=dataclasses.replace(good.parameters, s=np.full(14, np.nan)))
     _refused("initial", "NaN", f10, "ibug68", model, initial=nan)
     _refused("initial", "FitResult", f10, "ibug68", model, initial={"shape": [0] * 14})
     _refused("initial", "parameters", f10, "ibug68", model, initial=dataclasses.replace(
-        good, parameters=dataclasses.replace(good.parameters, shape=np.zeros(3))))
+        good, parameters=dataclasses.replace(good.parameters, s=np.zeros(3))))
     _refused("fixed_shape", "14 finite", f10, "ibug68", model, fixed_shape=[np.nan] * 14)
     _refused("fixed_shape", "complex", f10, "ibug68", model, fixed_shape=np.zeros(14, complex))
     for size in [(0, 480), (640.5, 480), (np.nan, 480), ("640", "480"), (640,), (True, 480)]:
@@ -426,7 +425,7 @@ def test_bad_options_name_the_parameter(model, f10, option, value, match):
 
 def test_lambda_t_at_its_maximum_still_fits(model, f10):
     r = fit_landmarks(f10, "ibug68", model, lambda_t=options.LAMBDA_T_MAX)
-    assert r.finite and r.e_flip == 0 and np.isfinite(r.diagnostics.cost_history).all()
+    assert r.finite and r.diagnostics.e_flip == 0 and np.isfinite(r.diagnostics.cost_history).all()
 
 
 def test_input_error_param_maps_to_a_flag():
@@ -456,7 +455,8 @@ def test_rms_radius_and_the_checks_given_it():
     cam = cams.WeakPerspectiveCamera([0.0, 0.0, 0.0], 1.0, [0.0, 0.0])
     X = np.column_stack([f, np.zeros(len(f))])
     proj = f + 30.0  # a large error: rmse 42 px > 25% of 40 px
+    state = types.SimpleNamespace(camera=cam, model_points=X, p=np.zeros(79), converged=True, iterations=3)
     for size in (None, (640, 480), (100, 100)):
-        args = (cam, X, f, proj, 1800.0, np.zeros(79), size, True, 3, [])
+        args = (state, f, proj, 1800.0, size, [])
         assert fit_checks(*args) == fit_checks(*args, rho=rms_radius(f))
         assert "large_reprojection_error" in [w.code for w in fit_checks(*args)[0]]

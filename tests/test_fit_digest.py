@@ -47,7 +47,7 @@ def _fits(model, faces, method: str, contour: str) -> list[dict]:
         r = fitter.fit(x, image_size=IMAGE_SIZE)
         d = r.diagnostics
         out.append({"iterations": d.iterations, "converged": bool(d.converged), "e_flip": int(d.e_flip),
-                    "warnings": list(r.warning_codes), "mse": d.mse_px2, "prior": d.prior,
+                    "warnings": [w.code for w in r.warnings], "mse": d.mse_px2, "prior": d.prior,
                     "camera": _digits(r.camera.params),
                     "parameters": _digits(np.r_[r.parameters.shape, r.parameters.animation])})
     return out

@@ -125,16 +125,14 @@ def test_fit_landmarks_returns_a_result_or_a_library_error(model, face, data):
             r = None
         if r is not None:
             assert isinstance(r, FitResult)
-            assert not (r.converged and not r.finite)
-            codes = r.warning_codes  # also runs the head-pose checks
+            assert not (r.diagnostics.converged and not r.finite)
+            codes = [w.code for w in r.warnings]  # the head-pose checks included
             event("result: " + (",".join(sorted(set(codes))) or "no warning"))
             assert set(codes) <= set(WARNING_CODES)
             assert r.finite == ("non_finite" not in codes)
             json.dumps(r.to_dict(), allow_nan=False)
-            if r.has_pose:
-                assert np.all(np.isfinite(r.camera_vertices()))
+            if r.pose is not None:
+                assert np.all(np.isfinite(r.pose.to_camera(r.mesh.v_hat)))
             else:
                 assert "no_head_pose" in codes
-                with pytest.raises(FitError):
-                    r.camera_vertices()
     assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]

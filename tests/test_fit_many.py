@@ -171,7 +171,7 @@ def test_ctrl_c_during_fit_many_terminates_the_held_workers(model, faces):
     assert not pool.running
     _wait_for_no_children()
     r = fitter.fit_many(lms[:2])  # usable again (this process)
-    assert len(r) == 2 and all(np.isfinite(x.mse_px2) for x in r)
+    assert len(r) == 2 and all(np.isfinite(x.diagnostics.mse_px2) for x in r)
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, 2.0, True, "2", None])

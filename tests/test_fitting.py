@@ -60,7 +60,7 @@ def test_noise_free_projective_fit_is_exact(model, face):
     scheme = get_scheme("all", model)
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT", max_iterations=400,
                       tol=1e-15)
-    assert r.reprojection_rmse_px < 1e-3
+    assert r.diagnostics.reprojection_rmse_px < 1e-3
     assert len(r.parameters.estimated_animation) == 65 and len(r.parameters.estimated_shape) == 14
 
 
@@ -70,7 +70,7 @@ def test_noise_free_pinhole_fit_recovers_the_mesh(model, face):
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT", camera="pinhole",
                       focal_length=F_PX, image_size=SIZE, max_iterations=400, tol=1e-15)
     assert _vertex_rms(model, r, v) < 1e-3
-    assert r.reprojection_rmse_px < 1e-3
+    assert r.diagnostics.reprojection_rmse_px < 1e-3
     yaw, pitch, roll = cams.euler_from_rotation(r.camera.R)
     assert np.allclose([yaw, pitch, roll], POSE, atol=1e-3)
     assert r.to_dict()["camera"]["model"] == "pinhole"
@@ -81,13 +81,13 @@ def test_noise_free_with_prior_keeps_the_mesh_unfolded(model, face):
     s, a, v, cam = face
     scheme = get_scheme("all", model)
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT-S-lambda", lambda_t=10.0)
-    assert r.e_flip == 0
+    assert r.diagnostics.e_flip == 0
     # the prior's bias on a face whose true normals differ from the neutral ones; measured on
     # four such faces: 0.24-0.97 px RMS, 0.006-0.013 model units (head ≈ 2 units)
-    assert r.reprojection_rmse_px < 1.5
+    assert r.diagnostics.reprojection_rmse_px < 1.5
     rp = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, method="DLT-S-lambda", camera="pinhole",
                        focal_length=F_PX, image_size=SIZE)
-    assert rp.e_flip == 0
+    assert rp.diagnostics.e_flip == 0
     assert _vertex_rms(model, rp, v) < 0.02
 
 
@@ -98,7 +98,7 @@ def test_prior_prevents_folding_on_noisy_ibug68(model):
         s, a, v, cam = _true_face(model, seed)
         f = _landmarks(scheme, cam, v, noise=1.0, seed=seed)
         for m in flips:
-            flips[m].append(fit_landmarks(f, scheme, model, method=m, image_size=SIZE).e_flip)
+            flips[m].append(fit_landmarks(f, scheme, model, method=m, image_size=SIZE).diagnostics.e_flip)
     assert max(flips["DLT-S-lambda"]) == 0
     assert sum(flips["DLT"]) > 0
 
@@ -110,7 +110,7 @@ def test_noise_floor(model):
     f = _landmarks(scheme, cam, v, noise=1.0, seed=5)
     r = fit_landmarks(f, scheme, model, image_size=SIZE)
     floor = np.mean(np.sum((cam.project(v)[scheme.vertex_indices] - f[scheme.point_indices]) ** 2, axis=1))
-    assert r.mse_px2 < 1.5 * floor
+    assert r.diagnostics.mse_px2 < 1.5 * floor
 
 
 def _camera_only_rmse(model, scheme, f):
@@ -132,13 +132,13 @@ def test_every_method_runs_to_a_sane_result(model, face, method):
     # orthographic camera is the coarsest); the camera-based ones stay below 1.5 px)
     rmse0 = _camera_only_rmse(model, scheme, f)
     assert rmse0 > 3.0
-    assert np.isfinite(r.mse_px2) and r.reprojection_rmse_px < 0.85 * rmse0
+    assert np.isfinite(r.diagnostics.mse_px2) and r.diagnostics.reprojection_rmse_px < 0.85 * rmse0
     if method not in ("A", "A6"):
-        assert r.reprojection_rmse_px < 0.5 * rmse0
+        assert r.diagnostics.reprojection_rmse_px < 0.5 * rmse0
     # the reported projections are the reported camera's, for every method
     assert np.allclose(r.camera.project(r.mesh.model_points), r.mesh.projected_landmarks, rtol=0, atol=1e-9)
     d_px = r.mesh.projected_landmarks - r.mesh.landmarks
-    assert r.mse_px2 == pytest.approx(float(np.mean(np.sum(d_px * d_px, axis=1))), rel=1e-12)
+    assert r.diagnostics.mse_px2 == pytest.approx(float(np.mean(np.sum(d_px * d_px, axis=1))), rel=1e-12)
     d = r.to_dict()
     json.dumps(d, allow_nan=False)
     for key in ("camera", "shape", "animation", "estimable", "subsets", "e_flip", "e_flipw", "mse_px2",
@@ -167,13 +167,13 @@ def test_result_mesh_outputs(model, face):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE, contour="fixed")
-    x = r.projected_vertices()
+    x = r.camera.project(r.mesh.v_hat)
     assert x.shape == (model.n_vertices, 2)
     assert np.allclose(x[scheme.vertex_indices], r.mesh.projected_landmarks, atol=1e-9)
-    cv = r.camera_vertices()
+    cv = r.pose.to_camera(r.mesh.v_hat)
     assert cv.shape == (model.n_vertices, 3) and np.all(cv[:, 2] > 0)  # in front of the camera
-    assert set(r.shape_dict()) == set(model.shape_unit_names)
-    assert len(r.animation_dict()) == 65
+    assert set(r.parameters.shape_dict()) == set(model.shape_unit_names)
+    assert len(r.parameters.animation_dict()) == 65
 
 
 def test_warm_start_and_fixed_shape(model, face):
@@ -202,7 +202,7 @@ def test_a_fit_does_not_depend_on_the_fits_before_it(model, face):
     r2 = fitter.fit(f)
     r3 = Fitter(model, scheme).fit(f)
     for r in (r2, r3):
-        assert np.array_equal(r1.animation, r.animation) and np.array_equal(r1.camera.P, r.camera.P)
+        assert np.array_equal(r1.parameters.a, r.parameters.a) and np.array_equal(r1.camera.P, r.camera.P)
 
 
 def test_contour_modes(model):
@@ -217,7 +217,7 @@ def test_contour_modes(model):
     assert len(dyn.mesh.landmarks) == len(fixed.mesh.landmarks)
     # sliding along the outline can only bring the contour points closer than fixed vertices would
     # for the same pose; here the truth is the fixed vertices, so the dynamic fit stays as good
-    assert dyn.reprojection_rmse_px < 2.0 * fixed.reprojection_rmse_px + 0.5
+    assert dyn.diagnostics.reprojection_rmse_px < 2.0 * fixed.diagnostics.reprojection_rmse_px + 0.5
 
 
 # ---------------------------------------------------------------------------------------------
@@ -303,7 +303,7 @@ def test_a_hand_made_scheme_beyond_the_model_is_an_input_error_naming_the_model(
         fitter = Fitter(model, good, method="DLT", contour="fixed")
         results = [fitter.fit(pts) for _ in range(2)]
     assert spy.call_count == 1
-    assert results[0].reprojection_rmse_px < 1e-3
+    assert results[0].diagnostics.reprojection_rmse_px < 1e-3
 
 
 # ---------------------------------------------------------------------------------------------
@@ -341,10 +341,10 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
     # the paper's prior (Eq. 9, λ_t = 10, no shape ridge): the default before the shape ridge
     r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE,
                       prior="normals", lambda_t=10.0, lambda_s=0.0)
-    assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.e_flip == 0
-    assert np.allclose(r.shape, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
-    assert np.allclose(r.animation, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
-    assert r.mse_px2 == pytest.approx(1.0575, abs=1e-4)
+    assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.diagnostics.e_flip == 0
+    assert np.allclose(r.parameters.s, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
+    assert np.allclose(r.parameters.a, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
+    assert r.diagnostics.mse_px2 == pytest.approx(1.0575, abs=1e-4)
 
 
 def _same_result(r1, r2):
@@ -486,10 +486,10 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
     assert fitter.options.method == "DLT-S" and fitter.options.lambda_t == 5.0 and fitter.kind == "projective"
     results = [fitter.fit(f) for _ in range(3)]
     assert len(calls) == 1  # one setup for three fits
-    r_fixed = fitter.fit(f, fixed_shape=results[0].shape)
-    fitter.fit(f, fixed_shape=results[0].shape)
+    r_fixed = fitter.fit(f, fixed_shape=results[0].parameters.s)
+    fitter.fit(f, fixed_shape=results[0].parameters.s)
     assert len(calls) == 2 and calls[1] == {"fix_shape": True}  # the fixed-shape setup, once
-    assert np.array_equal(r_fixed.shape, results[0].shape)
+    assert np.array_equal(r_fixed.parameters.s, results[0].parameters.s)
     # the same fit as the wrapper
     _same_result(results[0], fit_landmarks(f, scheme, model, method="DLT-S", lambda_t=5.0))
     # bad options are refused when the Fitter is made, naming the option, never a flag
@@ -578,10 +578,11 @@ def test_camera_in_blocks_false_converges_fold_free_close_to_the_default(model, 
     f = _landmarks(scheme, cam, v, noise=0.5)
     default = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera)
     paper = fit_landmarks(f, scheme, model, image_size=SIZE, camera=camera, camera_in_blocks=False)
-    assert paper.converged and paper.e_flip == 0 and default.e_flip == 0
-    assert abs(paper.reprojection_rmse_px - default.reprojection_rmse_px) < 0.1 * default.reprojection_rmse_px
+    assert paper.diagnostics.converged and paper.diagnostics.e_flip == 0 and default.diagnostics.e_flip == 0
+    rmse, rmse0 = paper.diagnostics.reprojection_rmse_px, default.diagnostics.reprojection_rmse_px
+    assert abs(rmse - rmse0) < 0.1 * rmse0
     assert _vertex_rms(model, paper, v) < 2.0 * _vertex_rms(model, default, v) + 0.01
-    assert not np.array_equal(paper.animation, default.animation)  # the option reaches the solver
+    assert not np.array_equal(paper.parameters.a, default.parameters.a)  # the option reaches the solver
 
 
 def test_jaw_outline_is_model_data(model):

@@ -1,4 +1,4 @@
-"""Tests of the glTF export (candidefit.io.gltf, FitResult.gltf_bytes, TrackResult.gltf_bytes,
+"""Tests of the glTF export (candidefit.io.gltf, FitResult.export of .morph.glb, TrackResult.gltf_bytes,
 ``fit --gltf``, ``track --gltf/--openface/--columns``): read back with pygltflib and trimesh."""
 
 from __future__ import annotations
@@ -41,6 +41,14 @@ from candidefit.io.tables import (  # noqa: E402
 from candidefit.model.frame import R_HEAD  # noqa: E402
 
 
+def morph_bytes(result, model) -> bytes:
+    """What ``result.export("NAME.morph.glb", model=model)`` writes."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        return result.export(Path(d) / "face.morph.glb", model=model).read_bytes()
+
+
 @pytest.fixture(scope="module")
 def fitted(shared_dir, model):
     lm = read_landmarks(shared_dir / "images" / "image_0010.pts")
@@ -50,8 +58,8 @@ def fitted(shared_dir, model):
 @needs_pygltflib
 def test_fit_glb_round_trip(fitted, model):
     r = fitted
-    assert r.has_pose
-    c = read_glb(r.gltf_bytes(model))
+    assert r.pose is not None
+    c = read_glb(morph_bytes(r, model))
     assert c.targets.shape == (65, 113, 3) and c.base.shape == (113, 3) and c.triangles.shape == (184, 3)
     # the model's triangles, each wound counter-clockwise seen from outside; unit normals, the material
     np.testing.assert_array_equal(np.sort(c.triangles, axis=1), np.sort(model.triangles, axis=1))
@@ -63,24 +71,24 @@ def test_fit_glb_round_trip(fitted, model):
     assert c.target_names == list(model.animation_unit_ids) and c.target_names[1] == "AUV11"
     assert c.unit_names[1] == "AUV11 Jaw drop (AU26/27)" and len(set(c.target_names)) == 65
     # base = v̄ + S·s, targets = columns of A, default weights = a: together v̂ (Eq. 1)
-    np.testing.assert_allclose(c.base, model.deform(r.shape, None), atol=1e-6)
+    np.testing.assert_allclose(c.base, model.deform(r.parameters.s, None), atol=1e-6)
     np.testing.assert_allclose(c.targets[1], model.A[:, 1].reshape(-1, 3), atol=1e-7)
-    np.testing.assert_allclose(c.weights, r.animation, atol=1e-7)
+    np.testing.assert_allclose(c.weights, r.parameters.a, atol=1e-7)
     np.testing.assert_allclose(c.vertices(), r.mesh.v_hat, atol=1e-5)
     # the node transform is the head pose: glTF world = F · camera coordinates, F = diag(1, -1, -1)
-    np.testing.assert_allclose(c.world_vertices(), r.camera_vertices() @ R_FRONTAL, atol=1e-5 * np.abs(
-        r.camera_vertices()).max())
+    v_cam = r.pose.to_camera(r.mesh.v_hat)
+    np.testing.assert_allclose(c.world_vertices(), v_cam @ R_FRONTAL, atol=1e-5 * np.abs(v_cam).max())
     np.testing.assert_allclose(np.linalg.norm(c.rotation), 1.0, atol=1e-6)
     assert c.n_animations == 0 and c.times is None
     # the photo's camera: the pose camera's focal length over the 1280 x 1024 image
-    f = r.pose_camera.focal_length
+    cam = r.pose.camera
+    f = cam.focal_length
     assert c.camera["yfov"] == pytest.approx(2.0 * np.arctan(1024 / (2.0 * f))) and c.camera["aspectRatio"] == 1.25
     # seen by that camera (glTF: looking down -z, y up), the vertices land on the pose camera's pixels
     w = c.world_vertices()
     scale = (1024 / 2.0) / np.tan(c.camera["yfov"] / 2.0)
     px = np.column_stack([640 + scale * w[:, 0] / -w[:, 2], 512 - scale * w[:, 1] / -w[:, 2]])
-    np.testing.assert_allclose(px, r.pose_camera.project(r.mesh.v_hat) - r.pose_camera.principal_point + [640, 512],
-                               atol=1e-3)
+    np.testing.assert_allclose(px, cam.project(r.mesh.v_hat) - cam.principal_point + [640, 512], atol=1e-3)
     assert c.extras["model_fingerprint"] == model.fingerprint and c.extras["method"] == r.method
     assert c.extras["shape_unit_names"] == list(model.shape_unit_names)
 
@@ -88,9 +96,10 @@ def test_fit_glb_round_trip(fitted, model):
 @needs_pygltflib
 def test_trimesh_loads_the_base_mesh(fitted, model):
     trimesh = pytest.importorskip("trimesh")
-    mesh = trimesh.load(io.BytesIO(fitted.gltf_bytes(model)), file_type="glb", force="mesh", process=False)
+    data = morph_bytes(fitted, model)
+    mesh = trimesh.load(io.BytesIO(data), file_type="glb", force="mesh", process=False)
     assert mesh.vertices.shape == (113, 3) and mesh.faces.shape == (184, 3)
-    np.testing.assert_array_equal(mesh.faces, read_glb(fitted.gltf_bytes(model)).triangles)
+    np.testing.assert_array_equal(mesh.faces, read_glb(data).triangles)
     assert (mesh.face_normals[:, 2] > 0).mean() > 0.8  # outwards: the face looks along +z (model coordinates)
 
 
@@ -106,13 +115,15 @@ def test_frontal_pose_is_the_identity_node(model):
 
 
 @needs_pygltflib
-def test_to_gltf_writes_atomically(fitted, model, tmp_path):
-    path = fitted.to_gltf(tmp_path / "face.glb", model)
-    assert path == tmp_path / "face.glb" and path.read_bytes() == fitted.gltf_bytes(model)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.glb"]  # no temporary file left
-    (tmp_path / "taken.glb").mkdir()
-    with pytest.raises(InputError, match=r"taken\.glb: cannot write"):
-        fitted.to_gltf(tmp_path / "taken.glb", model)
+def test_morph_glb_export_writes_atomically(fitted, model, tmp_path):
+    path = fitted.export(tmp_path / "face.morph.glb", model=model)
+    assert path == tmp_path / "face.morph.glb" and read_glb(path).targets.shape == (65, 113, 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["face.morph.glb"]  # no temporary file left
+    other = fitted.export(tmp_path / "other.glb", "morph.glb", model=model)  # the type given, not the suffix
+    assert other.read_bytes() == path.read_bytes()
+    (tmp_path / "taken.morph.glb").mkdir()
+    with pytest.raises(InputError, match=r"taken\.morph\.glb: cannot write"):
+        fitted.export(tmp_path / "taken.morph.glb", model=model)
 
 
 @needs_pygltflib
@@ -123,7 +134,7 @@ def test_bad_input(fitted, model, tmp_path):
         glb_bytes(model, np.full(14, np.nan), np.zeros(65))
     other = dataclasses.replace(model, vertices=model.vertices * 1.1)
     with pytest.raises(InputError, match="not of this model"):
-        fitted.gltf_bytes(other)
+        morph_bytes(fitted, other)
     bad = tmp_path / "x.glb"
     bad.write_bytes(b"not a glb")
     with pytest.raises(InputError, match=r"x\.glb: not a glTF binary"):

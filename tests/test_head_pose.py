@@ -119,12 +119,12 @@ def test_pose_is_right_on_the_aflw_faces_with_exact_ground_truth(model, shared_d
     errors, abs_err = [], []
     for xy, yaw, pitch, roll in faces:
         r = fitter.fit(xy, image_size=(450, 450))
-        R = flip @ r.pose_camera.R @ R_HEAD
+        R = flip @ r.pose.camera.R @ R_HEAD
         truth = Rotation.from_euler("ZYX", [roll, yaw, pitch], degrees=True).as_matrix().T  # Zhu's convention
         errors.append(math.degrees(Rotation.from_matrix(R.T @ truth).magnitude()))
         got = Rotation.from_matrix(R.T).as_euler("ZYX", degrees=True)[::-1]  # pitch, yaw, roll
         abs_err.append(np.abs(got - [pitch, yaw, roll]))
-        assert r.pose_dict()["standard_errors"] is not None
-        assert "pose_unreliable" not in r.warning_codes, r.warnings  # folds or bent units may be warned of
+        assert r.pose.to_dict()["standard_errors"] is not None
+        assert "pose_unreliable" not in [w.code for w in r.warnings], r.warnings  # folds or bent units may be warned of
     assert max(errors) < 7.0, np.round(errors, 1)
     assert float(np.mean(abs_err)) < 3.0

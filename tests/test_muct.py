@@ -109,8 +109,9 @@ def test_a_fit_reaches_points_between_vertices(model):
         plain = LandmarkScheme(s.name, 68, s.point_indices, s.vertex_indices, s.contour, s.point_names)
         worse = fit_landmarks(lm, plain, model, method=method, **fixed)
         np.testing.assert_allclose(res.mesh.model_points, s.pair_points(res.mesh.v_hat), atol=1e-9)
-        assert worse.mse_px2 > 1.5 * res.mse_px2, method  # (A: Ahlberg's linearised orthographic fit)
-    assert fit_landmarks(lm, s, model, method="DLT", **fixed).mse_px2 < 0.05
+        # (A: Ahlberg's linearised orthographic fit)
+        assert worse.diagnostics.mse_px2 > 1.5 * res.diagnostics.mse_px2, method
+    assert fit_landmarks(lm, s, model, method="DLT", **fixed).diagnostics.mse_px2 < 0.05
 
 
 def test_restricted_drops_unavailable_pairs():

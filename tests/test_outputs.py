@@ -355,15 +355,15 @@ def test_an_unexpected_exception_is_reported_against_its_input(small_photo, fast
     from candidefit.fit.result import FitResult
 
     calls = []
-    real = FitResult.camera_vertices
+    real = FitResult.export
 
-    def first_fails(self):
+    def first_fails(self, *args, **kwargs):
         calls.append(1)
         if len(calls) == 1:
             raise AttributeError("'ProjectiveCamera' object has no attribute 'R'")
-        return real(self)
+        return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(FitResult, "camera_vertices", first_fails)
+    monkeypatch.setattr(FitResult, "export", first_fails)
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "other.png").symlink_to(small_photo)
     out = tmp_path / "out"

@@ -62,13 +62,13 @@ def test_fit_to_annotation_rms_under_5_percent_of_iod(annotated_fits, stem):
     assert len(fit.faces) == 1 and fit.faces[0].source == "landmarks"
     r = fit.faces[0].result
     rms = np.sqrt(np.mean(np.sum((r.mesh.projected_landmarks - r.mesh.landmarks) ** 2, axis=1)))
-    assert rms == pytest.approx(r.reprojection_rmse_px)
+    assert rms == pytest.approx(r.diagnostics.reprojection_rmse_px)
     assert rms / inter_ocular_distance(ref) < 0.05
 
 
 @pytest.mark.parametrize("stem", ["einstein", "image_0010"])
 def test_fit_to_annotation_has_no_flipped_triangle(annotated_fits, stem):
-    assert annotated_fits[stem][0].faces[0].result.e_flip == 0
+    assert annotated_fits[stem][0].faces[0].result.diagnostics.e_flip == 0
 
 
 @pytest.mark.parametrize("stem", list(ANNOTATED))
@@ -82,7 +82,7 @@ def test_dlib_landmarks_of_annotated_face_within_10_percent_of_iod(shared_dir, d
     assert err.mean() < 0.10
     # and the fit to the detected landmarks sits on them as well
     r = face.result
-    assert r.reprojection_rmse_px / inter_ocular_distance(ref) < 0.05
+    assert r.diagnostics.reprojection_rmse_px / inter_ocular_distance(ref) < 0.05
 
 
 def test_einstein_default_face_is_the_annotated_one(shared_dir, detected_fits, model, detector):
@@ -113,14 +113,14 @@ def test_write_outputs_files_and_json(tmp_path, detected_fits, model, shared_dir
         assert np.shape(face["landmarks"]) == np.shape(face["projected_landmarks"]) == (n_used, 2)
         assert np.shape(face["all_landmarks"]) == (68, 2)
         assert len(face["shape"]) == 14 and len(face["animation"]) == 65
-        assert face["e_flip"] == ff.result.e_flip
+        assert face["e_flip"] == ff.result.diagnostics.e_flip
     # meshes: every model vertex, in order, in the camera's frame with y up (outputs.mesh_frame)
     assert on_disk["outputs"]["mesh_frame"] == "y-up"
     for k, ff in enumerate(fit.faces):
         for ext in ("obj", "ply"):
             mesh = read_mesh(tmp_path / f"einstein_face{k}.{ext}")
             assert mesh.vertices.shape == (model.n_vertices, 3)
-            np.testing.assert_allclose(mesh.vertices, ff.result.mesh_vertices("y-up"), rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(mesh.vertices, ff.result.to_trimesh().vertices, rtol=1e-5, atol=1e-5)
             assert np.array_equal(mesh.faces, ff.result.to_trimesh().faces)
     # the overlay: the photo with drawing only around the faces
     over = read_image(tmp_path / "einstein_overlay.png")
@@ -141,7 +141,7 @@ def test_overlay_mesh_sits_on_the_face(detected_fits):
         r = face.result
         iod = inter_ocular_distance(face.landmarks)
         assert np.median(np.linalg.norm(r.mesh.projected_landmarks - r.mesh.landmarks, axis=1)) < 0.05 * iod
-        pv = r.projected_vertices()[np.unique(r.mesh.triangles)]
+        pv = r.camera.project(r.mesh.v_hat)[np.unique(r.mesh.triangles)]
         x0, y0, x1, y1 = face.box
         centre = pv.mean(axis=0)
         assert x0 < centre[0] < x1 and y0 < centre[1] < y1

@@ -166,9 +166,9 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
                           lambda_t=lam)
         h = np.array(r.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])
-        assert r.mse_px2 < 4.0  # noise floor about 2 px²
+        assert r.diagnostics.mse_px2 < 4.0  # noise floor about 2 px²
         if name in ("normals", "normals-hinge"):
-            assert r.e_flip == 0
+            assert r.diagnostics.e_flip == 0
 
 
 def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, noisy_faces):
@@ -180,12 +180,12 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
         fixed = fit_landmarks(f.landmarks, scheme, model, **kw)
         cont = fit_landmarks(f.landmarks, scheme, model, lambda_floor=1.0, **kw)
         start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
-        assert cont.e_flip == 0
+        assert cont.diagnostics.e_flip == 0
         assert start / 30.0 * (1.0 - 1e-9) <= cont.diagnostics.lambda_t_effective <= start * (1.0 + 1e-9)
         if cont.diagnostics.lambda_t_effective < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
-            assert cont.mse_px2 < fixed.mse_px2
+            assert cont.diagnostics.mse_px2 < fixed.diagnostics.mse_px2
         same = fit_landmarks(f.landmarks, scheme, model, lambda_floor=30.0, **kw)
-        assert same.mse_px2 == fixed.mse_px2
+        assert same.diagnostics.mse_px2 == fixed.diagnostics.mse_px2
         assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
 
 
@@ -206,20 +206,22 @@ def test_lambda_relax_sets_the_continuation_steps(model, noisy_faces):
         floor = start * 0.01 / 30.0
         default = fit_landmarks(f.landmarks, scheme, model, **kw)
         three = fit_landmarks(f.landmarks, scheme, model, lambda_relax=3.0, **kw)
-        assert three.mse_px2 == default.mse_px2 and np.array_equal(three.shape, default.shape)
+        assert three.diagnostics.mse_px2 == default.diagnostics.mse_px2
+        assert np.array_equal(three.parameters.s, default.parameters.s)
         for relax in (1.5, 2.0, 3.0):
             r = fit_landmarks(f.landmarks, scheme, model, lambda_relax=relax, **kw)
             lam = r.diagnostics.lambda_t_effective
             k = np.log(start / lam) / np.log(relax)
-            assert r.e_flip == 0 and abs(k - round(k)) < 1e-6 and floor < lam <= start * (1 + 1e-12), (relax, k)
+            assert r.diagnostics.e_flip == 0, (relax, k)
+            assert abs(k - round(k)) < 1e-6 and floor < lam <= start * (1 + 1e-12), (relax, k)
             steps.add(round(k))
         jump = fit_landmarks(f.landmarks, scheme, model, lambda_relax=1e4, **kw)  # 1e4 > start / floor
-        assert jump.e_flip == 0
+        assert jump.diagnostics.e_flip == 0
         lam = jump.diagnostics.lambda_t_effective
         assert min(abs(lam - start) / start, abs(lam - floor) / floor) <= 1e-9, (start, lam)
         fixed = dict(kw, lambda_floor=None)
-        assert (fit_landmarks(f.landmarks, scheme, model, lambda_relax=1.5, **fixed).mse_px2
-                == fit_landmarks(f.landmarks, scheme, model, **fixed).mse_px2)
+        assert (fit_landmarks(f.landmarks, scheme, model, lambda_relax=1.5, **fixed).diagnostics.mse_px2
+                == fit_landmarks(f.landmarks, scheme, model, **fixed).diagnostics.mse_px2)
     assert len(steps) >= 3  # the continuations stopped after different numbers of steps
 
 
@@ -248,20 +250,21 @@ def test_shape_ridge_shrinks_the_shape_and_is_part_of_the_cost(model, noisy_face
     for f in faces[:2]:
         kw = dict(image_size=f.image_size, contour="fixed", prior="normals", lambda_t=10.0)
         fits = [fit_landmarks(f.landmarks, scheme, model, lambda_s=ls, **kw) for ls in (0.0, 1e3, 1e4, 1e5)]
-        size = [float(np.sum((r.shape * d) ** 2)) for r in fits]
+        size = [float(np.sum((r.parameters.s * d) ** 2)) for r in fits]
         assert size[0] > size[1] > size[2] > size[3] and size[3] < 0.2 * size[0]
-        assert fits[3].mse_px2 > fits[0].mse_px2
+        assert fits[3].diagnostics.mse_px2 > fits[0].diagnostics.mse_px2
         for ls, r in zip((0.0, 1e3, 1e4, 1e5), fits, strict=True):
             h = np.array(r.diagnostics.cost_history)
             assert np.all(np.diff(h) <= 1e-9 * h[:-1])
             pts = f.landmarks[scheme.point_indices]
             lam_s = effective_lambda(pts, ls)
-            want = (r.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
-                    + lam_s * float(np.sum((r.shape * d) ** 2)))
+            want = (r.diagnostics.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
+                    + lam_s * float(np.sum((r.parameters.s * d) ** 2)))
             assert h[-1] == pytest.approx(want, rel=1e-9) or min(h) == pytest.approx(want, rel=1e-9)
         plain = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S")
         ridged = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S", lambda_s=1e5)
-        assert np.array_equal(plain.shape, ridged.shape) and plain.mse_px2 == ridged.mse_px2
+        assert np.array_equal(plain.parameters.s, ridged.parameters.s)
+        assert plain.diagnostics.mse_px2 == ridged.diagnostics.mse_px2
 
 
 @pytest.mark.parametrize("value", [-1.0, float("nan"), 2e6, "1", True])

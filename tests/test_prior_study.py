@@ -102,7 +102,7 @@ def test_study_fits_a_face_with_missing_points_as_evaluate_does(model, shared_di
     real = RealFace(face.name, face.landmarks, MUCT_IMAGE_SIZE, face.info.camera)
     rec, = evaluate_face(real, [FitConfig("DLT-S-lambda", 10.0, 0.3, None)], model, face.scheme(d.muct), 0,
                          fit=d.fitters.fit_landmarks)
-    assert rec.ok and ours.mse_px2 == pytest.approx(rec.mse_px2, rel=1e-9)
+    assert rec.ok and ours.diagnostics.mse_px2 == pytest.approx(rec.mse_px2, rel=1e-9)
     zeros = d.fitters.fit_landmarks(np.nan_to_num(face.landmarks), face.scheme(d.muct), model,
                                     image_size=face.image_size, **kw)
     # the 0,0 points inflate the face size and so λ_t's effective weight

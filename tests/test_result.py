@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from candidefit import geometry as cams
-from candidefit.errors import FitError, InputError
+from candidefit.errors import InputError
+from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD
-from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitPose, FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.rotations import R_FRONTAL
 from candidefit.util.jsonable import to_jsonable
@@ -69,37 +70,43 @@ def fits(model, truth):
 
 # --- groups ----------------------------------------------------------------------------------
 
-def test_groups_and_shortcuts(model, fits):
+def test_groups(model, fits):
     r = fits["projective"]
     assert isinstance(r.parameters, FitParameters) and isinstance(r.diagnostics, FitDiagnostics)
-    assert isinstance(r.mesh, FitMesh) and isinstance(r.camera, cams.Camera)
-    assert r.shape is r.parameters.shape and r.animation is r.parameters.animation
-    assert r.mse_px2 == r.diagnostics.mse_px2 and r.e_flip == r.diagnostics.e_flip
-    assert r.reprojection_rmse_px == pytest.approx(math.sqrt(r.mse_px2))
+    assert isinstance(r.mesh, FitMesh) and isinstance(r.camera, cams.Camera) and isinstance(r.pose, FitPose)
+    g = r.diagnostics
+    assert g.reprojection_rmse_px == pytest.approx(math.sqrt(g.mse_px2))
     assert r.parameters.animation_ids == model.animation_unit_ids
     assert r.parameters.shape_names == model.shape_unit_names
+    assert r.parameters.s.shape == (model.n_shape_units,) and r.parameters.a.shape == (model.n_animation_units,)
     # the paper's MSE from the mesh group's points
     d = r.mesh.projected_landmarks - r.mesh.landmarks
-    assert r.mse_px2 == pytest.approx(float(np.mean(np.sum(d * d, axis=1))), rel=1e-12)
+    assert g.mse_px2 == pytest.approx(float(np.mean(np.sum(d * d, axis=1))), rel=1e-12)
     assert r.mesh.v_hat.shape == (model.n_vertices, 3) and r.mesh.model_points.shape == (r.mesh.landmarks.shape[0], 3)
     with pytest.raises(dataclasses.FrozenInstanceError):
         r.diagnostics.e_flip = 3
 
 
+def test_at_most_twenty_public_members():
+    public = {n for n in dir(FitResult) if not n.startswith("_")} | {f.name for f in dataclasses.fields(FitResult)}
+    assert public == {"method", "camera", "parameters", "diagnostics", "mesh", "pose", "warnings", "image_size",
+                      "focal_length", "options", "finite", "to_trimesh", "export", "to_dict", "from_dict"}
+
+
 # --- parameters by short id ------------------------------------------------------------------
 
 def test_parameters_by_short_id_recover_the_truth(model, exact):
-    assert exact.reprojection_rmse_px < 1e-3
+    assert exact.diagnostics.reprojection_rmse_px < 1e-3
     p = exact.parameters
     for key, value in TRUE_ANIMATION.items():
         assert p[key] == pytest.approx(value, abs=1e-3), key
-        assert p[key] == exact.animation[model.animation_unit_index(key)]
+        assert p[key] == exact.parameters.a[model.animation_unit_index(key)]
     for key, value in TRUE_SHAPE.items():
         assert p[key] == pytest.approx(value, abs=1e-3), key
     # a FAP unit by id, with a space, and by its full name; all the same entry
     fap = model.animation_unit_ids.index("FAP3")
     name = model.animation_unit_names[fap]
-    assert p["FAP3"] == p["FAP 3"] == p[name] == exact.animation[fap]
+    assert p["FAP3"] == p["FAP 3"] == p[name] == exact.parameters.a[fap]
     assert p["FAP3"] == pytest.approx(0.0, abs=1e-3)  # not in the true expression
     assert "AUV11" in p and "head height" in p and "AUV999" not in p
 
@@ -109,8 +116,8 @@ def test_unknown_parameter_names_the_key(exact):
         exact.parameters["AUV999"]
     with pytest.raises(KeyError, match="parameter keys"):
         exact.parameters[3]
-    with pytest.raises(InputError, match="NoSuchUnit"):
-        exact.parameters.animation_index("NoSuchUnit")
+    with pytest.raises(KeyError, match="NoSuchUnit"):
+        exact.parameters["NoSuchUnit"]
 
 
 # --- head pose -------------------------------------------------------------------------------
@@ -139,76 +146,85 @@ def test_a_result_holds_its_rotation_vector_within_pi(model, fits):
 
 
 def test_head_pose_of_a_pinhole_fit_is_its_camera(exact):
-    assert exact.estimate_head_pose() is exact.camera
-    assert np.allclose(cams.euler_from_rotation(exact.estimate_head_pose().R), POSE, atol=1e-3)
+    assert exact.pose.camera is exact.camera and exact.pose.standard_errors is None
+    assert np.allclose(cams.euler_from_rotation(exact.pose.camera.R), POSE, atol=1e-3)
+
+
+def _codes(result):
+    return [w.code for w in result.warnings]
+
+
+def _repose(result, **changes):
+    """``result`` with ``changes``, its head pose computed afresh (its warnings: the pose's only)."""
+    return with_head_pose(dataclasses.replace(result, pose=None, warnings=(), **changes))
 
 
 def _flat(result):
     """``result`` with its rigid (pose) points flattened onto a plane: no pose can be read off."""
-    flat = result.mesh.rigid_points * [1.0, 1.0, 0.0]
-    return dataclasses.replace(result, mesh=dataclasses.replace(result.mesh, rigid_points=flat))
+    return _repose(result, mesh=dataclasses.replace(result.mesh, rigid_points=result.mesh.rigid_points * [1, 1, 0]))
 
 
 def test_head_pose_is_computed_once_where_the_result_is_made(monkeypatch, model, truth, fits):
-    import candidefit.fit.result as res
+    import candidefit.fit.camera_step as step
     import candidefit.geometry.estimation as est
 
     calls, pinhole = [], []
-    real = res.head_pose
+    real = step.scaled_orthographic_pose
 
     def counting(*args, **kw):
         calls.append(1)
         return real(*args, **kw)
 
-    monkeypatch.setattr(res, "head_pose", counting)
+    monkeypatch.setattr(step, "scaled_orthographic_pose", counting)
     monkeypatch.setattr(est, "estimate_pinhole", lambda *a, **k: pinhole.append(1))
     s, a, v, cam = truth
     scheme = get_scheme("ibug68", model)
     r = fit_landmarks(_landmarks(scheme, cam, v), scheme, model, image_size=SIZE)
     assert len(calls) == 1  # the fit computed its pose
-    pose = r.estimate_head_pose()
-    r.warnings, r.to_dict(), r.camera_vertices(), r.pose_dict(), r.estimate_head_pose()
+    pose = r.pose
+    r.warnings, r.to_dict(), r.to_trimesh(), r.pose.to_dict()
     assert len(calls) == 1 and pinhole == []  # reading it computes nothing, and no nonlinear pinhole fit
-    assert r.has_pose and r.pose_camera is pose and r.pose_dict()["yaw"] == pytest.approx(POSE[0], abs=3.0)
-    fresh = dataclasses.replace(fits["projective"])  # a copy: its pose is computed once, from the same points
-    fresh.warnings, fresh.to_dict(), fresh.estimate_head_pose()
+    assert r.pose is pose and r.pose.yaw == pytest.approx(POSE[0], abs=3.0)
+    fresh = _repose(fits["projective"])  # computed again from the same points: the same pose
     assert len(calls) == 2
-    np.testing.assert_allclose(fresh.pose_camera.R, fits["projective"].pose_camera.R, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fresh.pose.camera.R, fits["projective"].pose.camera.R, rtol=0, atol=1e-12)
 
 
 def test_pose_has_standard_errors_and_head_angles(fits):
-    d = fits["projective"].pose_dict()
+    pose = fits["projective"].pose
+    d = pose.to_dict()
     se = d["standard_errors"]
     assert set(se) == {"yaw", "pitch", "roll"} and all(2.0 <= v < 10.0 for v in se.values())  # floor 2°
+    assert pose.standard_errors == (se["yaw"], se["pitch"], se["roll"])
     # the reported angles are the head frame's: the model frame turned by frontal_tilt_deg about x
     yaw, pitch, roll = cams.euler_from_rotation(np.asarray(d["rotation"]) @ R_HEAD)
     assert (d["yaw"], d["pitch"], d["roll"]) == pytest.approx((yaw, pitch, roll), abs=1e-9)
+    assert (pose.yaw, pose.pitch, pose.roll) == (d["yaw"], d["pitch"], d["roll"])
     assert d["frontal_tilt_deg"] == FRONTAL_TILT_DEG and 1.0 <= d["anisotropy"] < 1.2
+    np.testing.assert_array_equal(pose.translation, d["translation"])
+    v = fits["projective"].mesh.v_hat
+    np.testing.assert_allclose(pose.to_camera(v), v @ pose.camera.R.T + pose.camera.t, atol=1e-12)
 
 
-def test_no_head_pose_raises_fit_error_saying_why(fits):
+def test_no_head_pose_is_a_warning_saying_why(fits):
     good = fits["projective"]
     deep = _flat(good)
-    with pytest.raises(FitError, match="no head pose: no scaled-orthographic pose fits the 41 rigid model points "
-                                       r"\(depth extent 0 model units.*the 3D points are coplanar"):
-        deep.estimate_head_pose()
-    assert not deep.has_pose and deep.pose_dict() is None and "depth extent" in deep.pose_error
-    assert "no_head_pose" in deep.warning_codes and deep.to_dict()["pose"] is None
-    with pytest.raises(FitError, match="no mesh in camera coordinates"):
-        deep.camera_vertices()
-    np.testing.assert_array_equal(deep.mesh_vertices(), good.mesh.v_hat)  # model coordinates
+    assert deep.pose is None and deep.to_dict()["pose"] is None
+    (why,) = [w.message for w in deep.warnings if w.code == "no_head_pose"]
+    assert why.startswith("no scaled-orthographic pose fits the 41 rigid model points (depth extent 0 model units")
+    assert "the 3D points are coplanar" in why
+    np.testing.assert_array_equal(deep.to_trimesh().vertices, good.mesh.v_hat)  # model coordinates
 
 
 def test_head_pose_does_not_swallow_other_errors(monkeypatch, fits):
-    import candidefit.fit.result as res
+    import candidefit.fit.camera_step as step
 
     def broken(*args, **kw):
         raise RuntimeError("a bug, not a degenerate pose")
 
-    monkeypatch.setattr(res, "head_pose", broken)
-    r = dataclasses.replace(fits["weak"])
+    monkeypatch.setattr(step, "scaled_orthographic_pose", broken)
     with pytest.raises(RuntimeError, match="a bug"):
-        r.estimate_head_pose()
+        _repose(fits["weak"])
 
 
 # --- to_jsonable -----------------------------------------------------------------------------
@@ -234,16 +250,18 @@ def test_from_dict_round_trips(model, fits, kind):
     again = FitResult.from_dict(json.loads(json.dumps(d, allow_nan=False)), model)  # through JSON text
     assert again.to_dict() == d
     # the groups themselves
-    np.testing.assert_array_equal(back.shape, r.shape)
-    np.testing.assert_array_equal(back.animation, r.animation)
+    np.testing.assert_array_equal(back.parameters.s, r.parameters.s)
+    np.testing.assert_array_equal(back.parameters.a, r.parameters.a)
     assert back.parameters.estimated_animation == r.parameters.estimated_animation
     assert back.parameters.animation_subsets == r.parameters.animation_subsets
-    assert back.diagnostics.fit_warnings == r.diagnostics.fit_warnings
+    assert back.warnings == r.warnings and [w.code for w in back.warnings] == d["warning_codes"]
     assert back.diagnostics.cost_history == r.diagnostics.cost_history
     np.testing.assert_allclose(back.mesh.v_hat, r.mesh.v_hat, rtol=0, atol=1e-12)  # rebuilt by deform
     np.testing.assert_array_equal(back.mesh.model_points, r.mesh.model_points)
     np.testing.assert_allclose(back.camera.project(back.mesh.model_points), r.mesh.projected_landmarks, atol=1e-9)
-    np.testing.assert_allclose(back.camera_vertices(), r.camera_vertices(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back.pose.to_camera(back.mesh.v_hat), r.pose.to_camera(r.mesh.v_hat), rtol=0, atol=1e-9)
+    want = (r.pose.yaw, *(r.pose.standard_errors or ()))
+    assert (back.pose.yaw, *(back.pose.standard_errors or ())) == pytest.approx(want)
     assert back.image_size == SIZE
 
 
@@ -294,10 +312,8 @@ def test_from_dict_keeps_a_missing_pose_and_its_warning(model, fits):
     deep = _flat(fits["projective"])
     d = deep.to_dict()
     back = FitResult.from_dict(d, model)
-    assert back.to_dict() == d and not back.has_pose and back.pose_error == deep.pose_error
-    assert back.diagnostics.fit_warnings == deep.diagnostics.fit_warnings
-    with pytest.raises(FitError, match="no head pose"):
-        back.estimate_head_pose()
+    assert back.to_dict() == d and back.pose is None and back.warnings == deep.warnings
+    assert "no_head_pose" in _codes(back)
 
 
 def test_from_dict_bad_input(model, fits):
@@ -325,14 +341,14 @@ def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):
     r = FitResult.from_dict(saved, model)
     face = saved["faces"][0]
     assert r.to_dict() == {k: face[k] for k in r.to_dict()}
-    assert r.method == "DLT-S-lambda" and r.has_pose and r.image_size == (817, 1024)
+    assert r.method == "DLT-S-lambda" and r.pose is not None and r.image_size == (817, 1024)
     assert face["options"]["lambda_t"] == 10.0 and face["options"]["contour"] == "dynamic"
     assert face["model_fingerprint"] == model.fingerprint
     # the mesh written beside it is the reloaded result's mesh (y-up frame, triangles wound outwards)
     from candidefit.io.mesh import read_mesh
 
     obj = read_mesh(tmp_path / "einstein_face0.obj")
-    np.testing.assert_allclose(obj.vertices, r.mesh_vertices(), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(obj.vertices, r.to_trimesh().vertices, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(obj.faces, r.to_trimesh().faces)
 
 
@@ -356,13 +372,14 @@ def test_export_result_in_the_y_up_frame(model, fits, tmp_path, suffix, atol):
     m = read_mesh(path)
     assert len(m.vertices) == model.n_vertices == 113 and len(m.faces) == 184
     assert m.vertices[FOREHEAD, 1] > m.vertices[CHIN, 1] + 1.0  # the head is ~2 units tall
-    np.testing.assert_allclose(m.vertices, r.camera_vertices() @ R_FRONTAL, rtol=0, atol=atol * 10)
+    v_cam = r.pose.to_camera(r.mesh.v_hat)
+    np.testing.assert_allclose(m.vertices, v_cam @ R_FRONTAL, rtol=0, atol=atol * 10)
     assert float(np.median(m.vertices[:, 2])) < 0  # in front of a y-up camera (looking down -z)
     cam = read_mesh(r.export(tmp_path / f"camera.{suffix}", frame="camera"))
-    np.testing.assert_allclose(cam.vertices, r.camera_vertices(), rtol=0, atol=atol * 10)
+    np.testing.assert_allclose(cam.vertices, v_cam, rtol=0, atol=atol * 10)
     assert cam.vertices[FOREHEAD, 1] < cam.vertices[CHIN, 1]  # OpenCV: y down
     tm = r.to_trimesh()
-    np.testing.assert_array_equal(tm.vertices, r.camera_vertices() @ R_FRONTAL)
+    np.testing.assert_array_equal(tm.vertices, v_cam @ R_FRONTAL)
     np.testing.assert_array_equal(np.sort(tm.faces, axis=1), np.sort(model.triangles, axis=1))
     with pytest.raises(InputError, match="frame must be one of y-up, camera") as exc:
         r.export(tmp_path / "x.obj", frame="opengl")
@@ -387,7 +404,7 @@ def test_exported_mesh_has_outward_normals_and_texture_coordinates(model, fits, 
     to_camera = -m.vertices[nose] / np.linalg.norm(m.vertices[nose])
     assert float(n[nose] @ to_camera) > 0.5
     assert (m.face_normals @ to_camera > 0).mean() > 0.8  # the file's triangles wound outwards
-    x = r.projected_vertices()
+    x = r.camera.project(r.mesh.v_hat)
     w, h = r.image_size
     want = np.column_stack([(x[:, 0] + 0.5) / w, 1 - (x[:, 1] + 0.5) / h])
     if suffix == "obj":  # trimesh reads no vt without a material: read the text
@@ -429,7 +446,7 @@ def test_export_result_without_pose_is_in_model_coordinates(fits, tmp_path):
 
     good = fits["projective"]
     deep = _flat(good)
-    assert not deep.has_pose
+    assert deep.pose is None
     m = read_mesh(deep.export(tmp_path / "face.obj"))
     np.testing.assert_allclose(m.vertices, good.mesh.v_hat, rtol=0, atol=1e-9)
     with pytest.raises(InputError, match="unknown mesh file type '.gltf'"):

@@ -32,7 +32,7 @@ def test_short_table_pose_names_say_degrees_and_match_the_fit_json(model, given)
     row = frame_row(model, 0, 0.0, face)
     rows, cols = short_table(model, [row])
     assert not any(c.startswith("pose_") for c in cols)
-    pose = face.result.pose_dict()
+    pose = face.result.pose.to_dict()
     assert (rows[0]["yaw_deg"], rows[0]["pitch_deg"], rows[0]["roll_deg"]) == (pose["yaw"], pose["pitch"],
                                                                                pose["roll"])
 
@@ -54,7 +54,7 @@ def test_an_older_short_table_with_pose_r_names_still_reads(model, given, tmp_pa
 def test_track_json_names_the_shared_shape(model, given):
     face = given.faces[0]
     rows = [frame_row(model, k, k / 30, face) for k in range(2)]
-    shape = np.asarray(face.result.shape)
+    shape = np.asarray(face.result.parameters.s)
     res = TrackResult(rows, long_columns(model), shape, {}, [])
     d = json.loads(json.dumps(res.summary()))
     assert d["shape"] == face.result.to_dict()["shape"] == dict(zip(model.shape_unit_names, shape.tolist(),

@@ -123,15 +123,16 @@ def test_a_unit_weighted_alone_shrinks_more_and_the_cost_holds_the_weighted_ridg
         uni = fit_landmarks(f.landmarks, scheme, model, **kw)
         one = fit_landmarks(f.landmarks, scheme, model, shape_ridge=only, **kw)
         ones = fit_landmarks(f.landmarks, scheme, model, shape_ridge=(1,) * ks, **kw)
-        assert np.array_equal(ones.shape, uni.shape) and ones.mse_px2 == uni.mse_px2
+        assert np.array_equal(ones.parameters.s, uni.parameters.s)
+        assert ones.diagnostics.mse_px2 == uni.diagnostics.mse_px2
         assert abs(one.shape[j]) < abs(uni.shape[j]) < abs(free.shape[j])
         others = np.arange(ks) != j
         assert np.sum(d2[others] * one.shape[others] ** 2) > np.sum(d2[others] * uni.shape[others] ** 2)
         pts = f.landmarks[scheme.point_indices]
         h = np.array(one.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])
-        want = (one.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * one.diagnostics.prior
-                + effective_lambda(pts, 3e3) * float(np.sum(only * d2 * one.shape ** 2)))
+        want = (one.diagnostics.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * one.diagnostics.prior
+                + effective_lambda(pts, 3e3) * float(np.sum(only * d2 * one.parameters.s ** 2)))
         assert h[-1] == pytest.approx(want, rel=1e-9) or min(h) == pytest.approx(want, rel=1e-9)
 
 

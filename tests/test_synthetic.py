@@ -185,7 +185,7 @@ def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, sch
         f = gen.face(seed)
         r = fit_landmarks(f.landmarks_at(0.0), scheme, model, image_size=f.image_size, method="DLT",
                           contour=f.contour, tol=1e-12, max_iterations=200)
-        assert r.mse_px2 < 1e-2  # the true model has 0; the fixed vertices would not fit
+        assert r.diagnostics.mse_px2 < 1e-2  # the true model has 0; the fixed vertices would not fit
 
 
 def test_bad_jaw_mode_refused(model, scheme):

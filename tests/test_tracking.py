@@ -60,7 +60,7 @@ def tracked(shared_dir, model, tmp_path_factory):
         vertices: list = []
         warm = track_video(video, detector, tmp / "warm", model=model, write_video=False,
                            on_frame=lambda k, face, v=vertices: v.append(
-                               None if face is None else face.result.projected_vertices()))
+                               None if face is None else face.result.camera.project(face.result.mesh.v_hat)))
         cold = track_video(video, detector, tmp / "cold", model=model, write_video=False, warm_start=False)
         out[photo, motion] = (warm, cold, vertices, face_size, size)
     return out
@@ -159,7 +159,7 @@ def test_rejected_warm_start_is_refitted_cold(annotated_face, model):
     prev = annotated_face.result
     fit, warm, reason = fit_tracked_frame(frame, det, model, opts, prev, _RejectingGuard())
     assert (warm, reason) == (False, "test")
-    np.testing.assert_allclose(fit.faces[0].result.animation, cold.animation)
+    np.testing.assert_allclose(fit.faces[0].result.parameters.a, cold.parameters.a)
     np.testing.assert_allclose(fit.faces[0].result.camera.P, cold.camera.P)
     fit, warm, reason = fit_tracked_frame(frame, det, model, opts, prev, WarmStartGuard())
     assert (warm, reason) == (True, None)
@@ -171,9 +171,9 @@ def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face)
     r = annotated_face.result
     start = warm_start_point(r)
     assert start.camera is None
-    np.testing.assert_array_equal(start.shape, np.zeros_like(r.shape))
-    np.testing.assert_allclose(start.animation, (1.0 - WARM_START_LEAK) * r.animation)
-    np.testing.assert_array_equal(warm_start_point(r, 1.0).animation, np.zeros_like(r.animation))
+    np.testing.assert_array_equal(start.parameters.s, np.zeros_like(r.parameters.s))
+    np.testing.assert_allclose(start.parameters.a, (1.0 - WARM_START_LEAK) * r.parameters.a)
+    np.testing.assert_array_equal(warm_start_point(r, 1.0).parameters.a, np.zeros_like(r.parameters.a))
 
 
 @pytest.mark.slow
@@ -181,15 +181,15 @@ def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
     """The same landmarks 30 times with the shape fixed (a static video once settled): the leaky
     warm start with the camera re-estimated settles near the cold fit (a fixed point), instead
     of continuing the early-stopped descent frame after frame."""
-    lm, shape = annotated_face.landmarks, annotated_face.result.shape
+    lm, shape = annotated_face.landmarks, annotated_face.result.parameters.s
     cold = fit_landmarks(lm, model=model, image_size=(1280, 1024), fixed_shape=shape)
     prev, pitches, norms = cold, [], []
     for _ in range(30):
         prev = fit_landmarks(lm, model=model, image_size=(1280, 1024), initial=warm_start_point(prev),
                              fixed_shape=shape)
-        pitches.append(prev.pose_dict()["pitch"])
-        norms.append(np.linalg.norm(prev.animation))
-    assert abs(pitches[-1] - cold.pose_dict()["pitch"]) < POSE_TOLERANCE_DEG
+        pitches.append(prev.pose.to_dict()["pitch"])
+        norms.append(np.linalg.norm(prev.parameters.a))
+    assert abs(pitches[-1] - cold.pose.to_dict()["pitch"]) < POSE_TOLERANCE_DEG
     assert abs(pitches[-1] - pitches[-10]) < 0.1  # settled, not still walking
     assert abs(norms[-1] - norms[-10]) < 0.03 * norms[-1]
 
@@ -328,11 +328,11 @@ def _track_landmarks(seq, model, image_size, old_warm_start=False):
             guard.record(fit.faces[0])
         prev = fit.faces[0].result
         if fixed is None:
-            shapes.append(prev.shape)
+            shapes.append(prev.parameters.s)
             if len(shapes) >= 10:
                 fixed = np.median(shapes, axis=0)
-        p = prev.pose_dict()
-        reach = np.abs(prev.projected_vertices() - lm.mean(axis=0)).max()
+        p = prev.pose.to_dict()
+        reach = np.abs(prev.camera.project(prev.mesh.v_hat) - lm.mean(axis=0)).max()
         out.append([p["yaw"], p["pitch"], p["roll"], reach])
     return np.array(out), rejected
 
@@ -352,10 +352,10 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
         seq.append((lm0 - c) @ R.T + c + rng.standard_normal(lm0.shape))
     size = (817, 1024)
     cold = [fit_landmarks(lm, model=model, image_size=size) for lm in seq[:10]]
-    fixed = np.median([r.shape for r in cold], axis=0)
+    fixed = np.median([r.parameters.s for r in cold], axis=0)
     cold += [fit_landmarks(lm, model=model, image_size=size, fixed_shape=fixed) for lm in seq[10:]]
-    C = np.array([[*(r.pose_dict()[k] for k in ("yaw", "pitch", "roll")),
-                   np.abs(r.projected_vertices() - lm.mean(axis=0)).max()]
+    C = np.array([[*(r.pose.to_dict()[k] for k in ("yaw", "pitch", "roll")),
+                   np.abs(r.camera.project(r.mesh.v_hat) - lm.mean(axis=0)).max()]
                   for r, lm in zip(cold, seq, strict=True)])
     new, rejected = _track_landmarks(seq, model, size)
     assert np.abs(new[:, :3] - C[:, :3]).max() <= POSE_TOLERANCE_DEG

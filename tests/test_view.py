@@ -88,10 +88,11 @@ def test_result_page_reproduces_the_fit(tmp_path, shared_dir, model, einstein):
     r = face.result
     v = _deform(data, frame["s"], frame["a"])
     np.testing.assert_allclose(v, r.mesh.v_hat, atol=1e-5)               # the page's Eq. 1 is the fit's
-    np.testing.assert_allclose(_project(frame["P"], v), r.projected_vertices(), atol=1e-2)  # pixels
-    assert frame["e_flip"] == r.e_flip and frame["error_px"] == pytest.approx(r.reprojection_rmse_px, rel=1e-3)
-    np.testing.assert_allclose(frame["R"], np.asarray(r.pose_camera.R).ravel(), atol=1e-6)
-    assert frame["pose_deg"] == pytest.approx([r.pose_dict()[k] for k in ("yaw", "pitch", "roll")], abs=1e-3)
+    np.testing.assert_allclose(_project(frame["P"], v), r.camera.project(r.mesh.v_hat), atol=1e-2)  # pixels
+    assert frame["e_flip"] == r.diagnostics.e_flip
+    assert frame["error_px"] == pytest.approx(r.diagnostics.reprojection_rmse_px, rel=1e-3)
+    np.testing.assert_allclose(frame["R"], np.asarray(r.pose.camera.R).ravel(), atol=1e-6)
+    assert frame["pose_deg"] == pytest.approx([r.pose.to_dict()[k] for k in ("yaw", "pitch", "roll")], abs=1e-3)
     assert data["image"] is None and data["image_size"] == list(EINSTEIN_SIZE)
     # self-contained: nothing is fetched from anywhere
     assert not re.search(r"<(script|link|img|iframe)[^>]*\s(src|href)=", html)
@@ -104,18 +105,18 @@ def test_track_frames_carry_the_pose_and_units(tmp_path, model, einstein):
     scene = load_scene(path, model)
     assert scene.kind == "track" and len(scene.frames) == 4 and scene.image_size is None
     assert any("no manifest" in n for n in scene.notes)
-    pose = face.result.pose_dict()
-    cam = face.result.pose_camera
+    pose = face.result.pose.to_dict()
+    cam = face.result.pose.camera
     jaw = model.animation_unit_index("AUV11")
     for k, f in enumerate(scene.frames):
         angles = (pose["yaw"], pose["pitch"], pose["roll"] + k * ROLL_STEP_DEG)
         np.testing.assert_allclose(f.rotation, rotation_from_euler(*angles) @ R_HEAD.T, atol=1e-5)  # head angles
-        assert f.animation[jaw] == pytest.approx(face.result.animation[jaw] + k * JAW_STEP, abs=1e-9)
+        assert f.animation[jaw] == pytest.approx(face.result.parameters.a[jaw] + k * JAW_STEP, abs=1e-9)
         assert f.time_s == pytest.approx(k / 10) and f.label == f"frame {k}"
-        assert f.e_flip == face.result.e_flip
+        assert f.e_flip == face.result.diagnostics.e_flip
     # frame 0 is the fit's head pose: its projection is the pose camera's, less the principal
     # point (no video, so no image size: the page frames the mesh itself)
-    v = model.deform(face.result.shape, face.result.animation)
+    v = model.deform(face.result.parameters.s, face.result.parameters.a)
     pp = np.array([(EINSTEIN_SIZE[0] - 1) / 2, (EINSTEIN_SIZE[1] - 1) / 2])
     np.testing.assert_allclose(_project(scene.frames[0].projection, v) + pp, cam.project(v), atol=1e-3)
 
@@ -148,7 +149,7 @@ def test_a_frame_without_a_face_has_no_mesh(tmp_path, model, einstein):
     path = tmp_path / "gap_track.csv"
     write_table(rows, table_columns(model), path)
     frames = load_scene(path, model).frames
-    assert frames[0].projection is not None and frames[0].e_flip == face.result.e_flip
+    assert frames[0].projection is not None and frames[0].e_flip == face.result.diagnostics.e_flip
     assert frames[1].projection is None and frames[1].e_flip is None and frames[1].error_px is None
     assert not np.any(frames[1].animation)  # empty cells: the neutral face
 
@@ -403,8 +404,8 @@ def test_a_track_shows_the_first_frame_of_the_video_its_manifest_names(tmp_path,
     assert np.abs(shown - first).mean() < 0.5 * np.abs(shown - mirrored).mean()   # frame 0, not frame 1
     # the principal point is the video's centre: frame 0 is the fit's pose camera (fitted in the
     # 817-pixel-wide photo, centre 0.5 px to the right), in the JPEG's pixels
-    v = model.deform(einstein[1].result.shape, einstein[1].result.animation)
-    expected = (einstein[1].result.pose_camera.project(v) - [0.5, 0.0]) * bg.scale
+    v = model.deform(einstein[1].result.parameters.s, einstein[1].result.parameters.a)
+    expected = (einstein[1].result.pose.camera.project(v) - [0.5, 0.0]) * bg.scale
     np.testing.assert_allclose(_project(page_data(scene, model)["frames"][0]["P"], v), expected, atol=1e-3)
 
 

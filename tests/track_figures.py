@@ -71,7 +71,7 @@ def full_resolution() -> None:
             cold = _poses(tracking.track_video(video, detector, tmp, model=model, write_video=False,
                                                warm_start=False))
             seen: list = []
-            keep = lambda k, face, s=seen: s.append(face.result.projected_vertices())  # noqa: E731
+            keep = lambda k, face, s=seen: s.append(face.result.camera.project(face.result.mesh.v_hat))  # noqa: E731
             before = _poses(_track_as_before(video, detector, tmp, model, on_frame=keep))
             out_before = _outside(seen, size)
             seen.clear()

@@ -50,7 +50,7 @@ def track_rows(face: FaceFit, model: CandideModel, n: int = 6) -> list[dict]:
     jaw = model.animation_unit_index("AUV11")
     rows = []
     for k in range(n):
-        a = np.array(face.result.animation, dtype=float)
+        a = np.array(face.result.parameters.a, dtype=float)
         a[jaw] += k * JAW_STEP
         row = frame_row(model, k, k / 10.0, face, animation=a)
         row["roll_deg"] += k * ROLL_STEP_DEG

@@ -206,5 +206,8 @@ class _Rotated(_CameraBase):
         return _readonly(rotation_matrix_jacobian(self.rvec))
 
     def normalized(self) -> Self:
-        """This camera with ``|rvec| <= π`` (one from :meth:`with_params` or ``stepped`` may exceed it)."""
+        """This camera with ``|rvec| <= π`` (one from :meth:`with_params` or ``stepped`` may exceed it);
+        itself when it has that already."""
+        if float(np.sqrt(np.sum(self.rvec * self.rvec))) <= math.pi:
+            return self
         return dataclasses.replace(self)  # type: ignore[type-var]  # __post_init__ normalises
