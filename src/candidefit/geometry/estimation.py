@@ -374,88 +374,23 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
     return cam, s.cost
 
 
-def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
-                     weights: Any = None, initial: PinholeCamera | None = None,
-                     loss: str = "linear", f_scale: float = 1.0,
-                     focal_range: tuple[float, float] | None = None) -> PinholeCamera:
-    """Pinhole pose (and optionally focal length) minimising the reprojection error.
-
-    Minimises ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of it) over
-    ``[rvec, t]`` (+ ``f`` when ``focal_length`` is None) with the analytic Jacobian. Starts are
-    (a) the normalised DLT decomposed into ``R`` and camera centre
-    (:func:`estimate_projective_dlt`), (b) the closed-form weak-perspective camera lifted to
-    depth ``f / s``, and (c) ``initial`` if given. For the squared error, the starts are ranked
-    by their cost and refined by Levenberg-Marquardt in that order (:func:`_refine_pinhole`);
-    the first that converges with all points in front wins. A robust ``loss``, or a degenerate
-    configuration where no start converges in front (e.g. one running away towards an orthographic
-    limit), refines every start by :func:`scipy.optimize.least_squares` (bounded trust region);
-    the lowest cost with all points in front wins.
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points (N >= 4; N >= 6 when the focal length is estimated).
-    x : array_like, shape (N, 2)
-        Pixel positions.
-    focal_length : float or None
-        Known focal length in pixels, or None to estimate it.
-    principal_point : array_like, shape (2,)
-        Known principal point in pixels (e.g. ``((w-1)/2, (h-1)/2)``).
-    weights : array_like, shape (N,), optional
-        Non-negative weights of the squared residuals.
-    initial : PinholeCamera, optional
-        An extra starting point.
-    loss, f_scale
-        ``"linear"`` (squared error), or a robust loss passed to
-        :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, with ``f_scale`` in pixels).
-    focal_range : (float, float), optional
-        Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
-        undetermined and it would run towards infinity. Ignored for a known focal length.
-
-    Returns
-    -------
-    PinholeCamera
-        With ``estimate_focal`` and ``focal_range`` set when the focal length was estimated.
-
-    Raises
-    ------
-    InputError
-        Bad points or options (see :func:`estimate_projective_dlt`).
-    FitError
-        If no start converges to a pose with all points in front of the camera.
-    """
-    what = "pinhole pose estimate"
-    estimate_focal = focal_length is None
-    # the bounds of an estimated focal length; a known one has none
-    focal_range = _focal_range(focal_range) if estimate_focal else None
-    X, x, w = _correspondences(X, x, weights, 6 if estimate_focal else 4, what)
-    if principal_point is None:
-        raise InputError(f"{what}: principal_point is required (e.g. the image centre)")
-    c = _frozen_array(principal_point, (2,), "principal_point")
-    f0 = None if estimate_focal else _positive(focal_length, "focal_length")
-
-    starts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (R, t, f)
+def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | None, c: np.ndarray,
+                    focal_range: tuple[float, float] | None) -> tuple[list, InputError | None]:
+    """The starts ``(R, t, f)`` of :func:`estimate_pinhole`: the DLT decomposed (when its focal
+    length is positive) and the weak-perspective camera lifted to depth ``f / s`` (``f`` the known
+    focal length, the DLT's, or the middle of ``focal_range``); and the DLT's error, if any."""
+    starts: list[tuple[np.ndarray, np.ndarray, float]] = []
     dlt_error: InputError | None = None
     try:
         K, R, t = decompose_projective(estimate_projective_dlt(X, x, w))
-        if f0 is None:
-            f_dlt = (K[0, 0] + K[1, 1]) / 2
-            f_start = f_dlt if f_dlt > 0 else None
-        else:
-            f_start = f0
-        if f_start is not None:
-            C = -R.T @ t
-            starts.append((R, -R @ C, f_start))
+        f_dlt = (K[0, 0] + K[1, 1]) / 2 if f0 is None else f0
+        if f_dlt > 0:
+            starts.append((R, t, f_dlt))
     except InputError as e:
         dlt_error = e
-    if f0 is None and not starts and focal_range is not None:
-        # no finite DLT camera (e.g. an exactly orthographic view): start the focal length
-        # inside its range, from the weak-perspective pose
-        f0_range = math.sqrt(focal_range[0] * focal_range[1])
-    else:
-        f0_range = None
-    # the focal length of the weak-perspective start: the known one, the DLT's, or the range's
-    f_weak = f0 if f0 is not None else (starts[0][2] if starts else f0_range)
+    f_weak = f0 if f0 is not None else starts[0][2] if starts else None
+    if f_weak is None and focal_range is not None:  # e.g. an exactly orthographic view
+        f_weak = math.sqrt(focal_range[0] * focal_range[1])
     if f_weak is not None:
         if dlt_error is not None:  # else the DLT checked the points' spread already
             _check_spread(X, w, "weak-perspective estimate", 3)
@@ -463,22 +398,58 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         R_weak, s_weak, t_weak = _weak_perspective_closed_form(X, x, w)
         t_xy = (t_weak - c) / s_weak
         starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
+    return starts, dlt_error
+
+
+def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
+                     weights: Any = None, initial: PinholeCamera | None = None,
+                     loss: str = "linear", f_scale: float = 1.0,
+                     focal_range: tuple[float, float] | None = None) -> PinholeCamera:
+    """Pinhole pose (and the focal length when ``focal_length`` is None, within ``focal_range``)
+    minimising ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of
+    :func:`scipy.optimize.least_squares`, ``f_scale`` in pixels).
+
+    Starts: the normalised DLT decomposed, the closed-form weak-perspective camera lifted to
+    depth ``f / s``, and ``initial``. For the squared error they are refined by
+    Levenberg-Marquardt (:func:`_refine_pinhole`) in the order of their cost, the first that
+    converges with all points in front wins; else (a robust loss, or no start converging in
+    front) every start is refined by a bounded trust region and the lowest cost in front wins.
+
+    Raises
+    ------
+    InputError
+        Bad points or options (see :func:`estimate_projective_dlt`).
+    FitError
+        If no start converges to a pose with all points in front of the camera.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1.0]])
+    >>> cam = PinholeCamera([0.1, 0.2, 0.0], [0.0, 0.0, 8.0], 500.0, [320.0, 240.0])
+    >>> est = estimate_pinhole(X, cam.project(X), 500.0, [320.0, 240.0])
+    >>> np.allclose(est.t, cam.t)
+    True
+    """
+    what = "pinhole pose estimate"
+    estimate_focal = focal_length is None
+    focal_range = _focal_range(focal_range) if estimate_focal else None  # a known focal length has none
+    X, x, w = _correspondences(X, x, weights, 6 if estimate_focal else 4, what)
+    if principal_point is None:
+        raise InputError(f"{what}: principal_point is required (e.g. the image centre)")
+    c = _frozen_array(principal_point, (2,), "principal_point")
+    f0 = None if estimate_focal else _positive(focal_length, "focal_length")
+    starts, dlt_error = _pinhole_starts(X, x, w, f0, c, focal_range)
     if initial is not None:
         starts.append((initial.R, np.asarray(initial.t, dtype=float), initial.focal_length))
     if not starts:
         raise dlt_error or InputError(f"{what}: no usable starting point")
-
-    if loss == "linear":
-        # the starts by their cost; the first whose refinement has all points in front wins
+    if loss == "linear":  # the starts by their cost; the first whose refinement has all points in front wins
         sw = np.sqrt(w)[:, None]
         states = [_PinholePose(R0, t0, _focal_in_range(focal_range, f), X, x, sw, c) for R0, t0, f in starts]
         for i in np.argsort([s0.cost for s0 in states], kind="stable"):
             cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):
                 return cam
-        # none converged in front (a degenerate configuration): the bounded trust region below
-    best, best_cost = None, math.inf
-    for R0, t0, f in starts:  # every start is refined, the lowest cost in front wins
+    best, best_cost = None, math.inf  # a degenerate configuration, or a robust loss: every start refined
+    for R0, t0, f in starts:
         start = PinholeCamera(axis_angle_from_matrix(R0), t0, f, c, estimate_focal, focal_range)
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):

@@ -260,28 +260,8 @@ _MAX_INVERSE_ITERATIONS = 100
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
-    """The unit vector ``p`` minimising ``‖A p‖`` (the DLT's solution, H&Z Algorithm 7.1: the
-    right singular vector of A's smallest singular value) by inverse iteration on ``M = AᵀA``,
-    with a certificate of its accuracy.
-
-    The certificate is that the second-smallest eigenvalue of M is at least ``gap·tr(M)``
-    (Courant–Fischer: ``M + tr(M)·p pᵀ − gap·tr(M)·I`` has a Cholesky factor). Then the vector
-    is within about ``ε/gap`` of the SVD's, and A's second-smallest singular value is at least
-    ``√gap`` of its largest (no rank test can fail). Without it the caller uses the SVD.
-
-    Parameters
-    ----------
-    A : ndarray (R, 12)
-        The DLT system (:func:`dlt_system`).
-    gap : float
-        The relative eigenvalue gap to certify, in (0, 1).
-
-    Returns
-    -------
-    p : ndarray (12,)
-    certified : bool
-    """
+def _normal_matrix(A):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """``M = AᵀA`` (symmetric, skipping A's zeros) and its trace."""
     n, m = A.shape
     M = np.zeros((m, m))
     for i in range(n):
@@ -295,14 +275,14 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
         tr += M[a, a]
         for b in range(a):
             M[a, b] = M[b, a]
-    p = np.full(m, 1.0 / math.sqrt(m))
-    if not (tr > 0.0 and math.isfinite(tr)):
-        return p, False
-    # M + δ·I, δ far above M's rounding and far below gap·tr(M): the same eigenvectors
-    every = np.arange(m)
-    L = np.empty((m, m))
-    if not cholesky_factor(M, every, 0.0, 1e-12 * tr, L):
-        return p, False
+    return M, tr
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _inverse_iteration(L, p):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """Inverse iteration with the Cholesky factor ``L`` from the unit vector ``p`` (in place);
+    whether it settled at rounding level (two more iterations after the change did)."""
+    m = len(p)
     y = np.empty(m)
     settled = -1
     for _ in range(_MAX_INVERSE_ITERATIONS):
@@ -318,9 +298,28 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
             settled = 0
         if settled >= 0:
             settled += 1
-            if settled > 2:  # two more after the change settled at rounding level
-                break
-    if settled <= 2:
+            if settled > 2:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """The unit vector ``p`` minimising ``‖A p‖`` (A (R, 12) of :func:`dlt_system`; the DLT's
+    solution, H&Z Algorithm 7.1) by inverse iteration on ``M = AᵀA``, and whether it is certified:
+    M's second-smallest eigenvalue is at least ``gap·tr(M)`` (Courant–Fischer: ``M + tr(M)·p pᵀ −
+    gap·tr(M)·I`` has a Cholesky factor), so ``p`` is within about ``ε/gap`` of the SVD's. Without
+    the certificate the caller uses the SVD.
+    """
+    M, tr = _normal_matrix(A)
+    m = M.shape[0]
+    p = np.full(m, 1.0 / math.sqrt(m))
+    if not (tr > 0.0 and math.isfinite(tr)):
+        return p, False
+    # M + δ·I, δ far above M's rounding and far below gap·tr(M): the same eigenvectors
+    every = np.arange(m)
+    L = np.empty((m, m))
+    if not cholesky_factor(M, every, 0.0, 1e-12 * tr, L) or not _inverse_iteration(L, p):
         return p, False
     D = M.copy()
     for a in range(m):

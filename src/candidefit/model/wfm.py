@@ -266,19 +266,51 @@ def _read_global_motion(lines: _Lines) -> np.ndarray:
     return np.array(rows)
 
 
+def _read_section(lines: _Lines, sec: str, raw: str, found: dict[str, Any]) -> None:
+    """Read section ``sec`` (header line ``raw``) into ``found``."""
+    if sec in found:
+        raise lines.error(f"section {raw!r} appears twice", lines.i)
+    if sec not in ("end", "vertices") and "vertices" not in found:
+        raise lines.error(f"section {raw!r} before the vertex list", lines.i)
+    if sec == "vertices":
+        found[sec] = _read_vertices(lines)
+    elif sec == "faces":
+        found[sec] = _read_triangles(lines, found["vertices"].shape[0])
+    elif sec in ("animation_units", "shape_units"):
+        kind = sec[:-6]  # "animation", "shape"
+        found[sec], found[f"{kind}_unit_names"], found[f"{kind}_unit_fap_units"] = _read_units(
+            lines, found["vertices"].shape[0], sec.replace("_", " "))
+    elif sec in ("animation_parameters", "shape_parameters"):
+        units = sec.replace("parameters", "units")
+        if units not in found:
+            raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
+        found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
+    elif sec == "texture":
+        found[sec] = _read_texture(lines)
+    elif sec == "global_motion":
+        found[sec] = _read_global_motion(lines)
+    else:
+        found[sec] = True
+
+
+def _check_complete(lines: _Lines, found: dict[str, Any]) -> None:
+    """Refuse a file without a required section, or with data after ``# END OF FILE``."""
+    missing = [s for s in _REQUIRED if s not in found]
+    if missing:
+        names = {v: k for k, v in _SECTIONS.items()}
+        raise lines.error("truncated or incomplete file: missing section(s) "
+                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
+                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
+    while lines.i < len(lines.lines):
+        raw = lines.lines[lines.i].strip()
+        lines.i += 1
+        if raw and not raw.startswith("#"):
+            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
+
+
 def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel:
-    """Parse the text of a CANDIDE ``.wfm`` file.
-
-    Parameters
-    ----------
-    text : str or bytes
-        File contents; bytes are decoded as UTF-8, falling back to Latin-1.
-    path : str or Path, optional
-        Used in error messages and stored in the model.
-
-    Returns
-    -------
-    CandideModel
+    """Parse the text of a CANDIDE ``.wfm`` file (bytes: UTF-8, else Latin-1; ``path`` is named
+    by the errors and stored in the model).
 
     Raises
     ------
@@ -286,79 +318,24 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
         If the file is empty, binary, truncated, or has a malformed or inconsistent item.
     """
     where = "<string>" if path is None else path
-    text = _decode(text, where)
-    lines = _Lines(text, where)
+    lines = _Lines(_decode(text, where), where)
     found: dict[str, Any] = {}
-    fap_units: tuple[str | None, ...] = ()
-    shape_fap: tuple[str | None, ...] = ()
-    n_v = -1  # vertices in the file; -1 until the vertex list is read
-    while lines.i < len(lines.lines):
-        raw = lines.lines[lines.i].strip()
-        lines.i += 1
-        if not raw:
-            continue
-        if not raw.startswith("#"):
-            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
-        sec = _section_name(raw)
-        if sec is None:
-            continue
-        if sec in found:
-            raise lines.error(f"section {raw!r} appears twice", lines.i)
-        if sec != "end" and sec != "vertices" and n_v < 0:
-            raise lines.error(f"section {raw!r} before the vertex list", lines.i)
-        if sec == "vertices":
-            found[sec] = _read_vertices(lines)
-            n_v = found[sec].shape[0]
-        elif sec == "faces":
-            found[sec] = _read_triangles(lines, n_v)
-        elif sec == "animation_units":
-            found[sec], names, fap_units = _read_units(lines, n_v, "animation units")
-            found["animation_unit_names"] = names
-        elif sec == "shape_units":
-            found[sec], names, shape_fap = _read_units(lines, n_v, "shape units")
-            found["shape_unit_names"] = names
-        elif sec in ("animation_parameters", "shape_parameters"):
-            units = "animation_units" if sec == "animation_parameters" else "shape_units"
-            if units not in found:
-                raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
-            found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
-        elif sec == "texture":
-            found[sec] = _read_texture(lines)
-        elif sec == "global_motion":
-            found[sec] = _read_global_motion(lines)
-        elif sec == "end":
-            found[sec] = True
-            break
-    missing = [s for s in _REQUIRED if s not in found]
-    if missing:
-        names = {v: k for k, v in _SECTIONS.items()}
-        raise lines.error("truncated or incomplete file: missing section(s) "
-                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
-                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
-    # anything but comments after END OF FILE is an error too
-    while lines.i < len(lines.lines):
+    while lines.i < len(lines.lines) and "end" not in found:
         raw = lines.lines[lines.i].strip()
         lines.i += 1
         if raw and not raw.startswith("#"):
-            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
-    kwargs: dict[str, Any] = {}
-    if "global_motion" in found:
-        kwargs["global_motion"] = found["global_motion"]
+            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
+        sec = _section_name(raw) if raw else None
+        if sec is not None:
+            _read_section(lines, sec, raw, found)
+    _check_complete(lines, found)
+    optional = {k: found[k] for k in ("animation_parameters", "shape_parameters", "texture", "global_motion")
+                if k in found}
     return CandideModel(
-        vertices=found["vertices"],
-        triangles=found["faces"],
-        shape_units=found["shape_units"],
-        animation_units=found["animation_units"],
-        shape_unit_names=found["shape_unit_names"],
-        animation_unit_names=found["animation_unit_names"],
-        animation_unit_fap_units=fap_units,
-        shape_unit_fap_units=shape_fap,
-        animation_parameters=found.get("animation_parameters"),
-        shape_parameters=found.get("shape_parameters"),
-        texture=found.get("texture", ()),
-        path=None if path is None else Path(path),
-        **kwargs,
-    )
+        vertices=found["vertices"], triangles=found["faces"], shape_units=found["shape_units"],
+        animation_units=found["animation_units"], shape_unit_names=found["shape_unit_names"],
+        animation_unit_names=found["animation_unit_names"], animation_unit_fap_units=found["animation_unit_fap_units"],
+        shape_unit_fap_units=found["shape_unit_fap_units"], path=None if path is None else Path(path), **optional)
 
 
 def read_wfm(path: str | Path) -> CandideModel:
