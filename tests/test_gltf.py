@@ -28,7 +28,6 @@ from candidefit.io.gltf import (  # noqa: E402
     read_glb,
     track_animation,
     track_glb_bytes,
-    write_glb,
 )
 from candidefit.io.landmarks import read_landmarks  # noqa: E402
 from candidefit.io.mesh import outward_triangles  # noqa: E402
@@ -200,8 +199,8 @@ def test_track_glb_bad_rows(model, tmp_path):
     del rows[0]["yaw_deg"]
     with pytest.raises(InputError, match="lack the column 'yaw_deg'"):
         track_glb_bytes(model, rows)
-    out = write_glb(tmp_path / "a.glb", model, np.zeros(14), np.zeros(65))
-    assert read_glb(out).targets.shape == (65, 113, 3)
+    (tmp_path / "a.glb").write_bytes(glb_bytes(model, np.zeros(14), np.zeros(65)))
+    assert read_glb(tmp_path / "a.glb").targets.shape == (65, 113, 3)
 
 
 def test_track_animation_holds_missing_frames(model):

@@ -1,19 +1,10 @@
 """Sanity checks of a fit: the warnings a :class:`~candidefit.fit.result.FitResult` may carry.
 
-A fit that ran is not necessarily a face: random points, landmarks in the wrong order, a camera
-that degenerated. Every fit is checked (:func:`fit_checks` when the fit ends, :func:`pose_checks`
-on the head pose the fit computed) and each problem becomes one :class:`FitWarning`, a string
-``"code: message"`` with a stable short ``code`` from :data:`WARNING_CODES`.
-
-The thresholds were measured (see docs/estimator.md, "Sanity checks"): no fit of the default
-evaluation (synthetic with its sweeps, annotated and dlib-detected photos; 7,754 fits) triggers
-``large_reprojection_error``, ``landmarks_outside_image`` or ``camera_degenerate``, and no
-DLT-S-λ fit at the default ``λ_t`` any warning; ``no_head_pose`` and ``face_turned_away`` are
-raised only for meshes fitted implausibly deep or folded (the variants without prior, and
-DLT-S-λ at ``λ_t`` = 0.1 on obama.jpg). The plausibility checks (:func:`plausibility_checks`:
-``mesh_folded``, ``extreme_units``, ``outlier_landmark``) came later: DLT-S-λ raises them on 0.12%
-of the 5,000 MUCT faces and none of the annotated photos; the methods without the prior, which
-fold most clean faces, raise ``mesh_folded`` on most (docs/estimator.md, "Sanity checks").
+A fit that ran is not necessarily a face (random points, landmarks in the wrong order, a camera
+that degenerated): each problem becomes one :class:`FitWarning`, ``"code: message"`` with a code
+of :data:`WARNING_CODES` (:func:`fit_checks` when the fit ends, :func:`plausibility_checks`,
+:func:`pose_checks` on its head pose). The thresholds were measured on the default evaluation
+(docs/estimator.md, "Sanity checks").
 """
 
 from __future__ import annotations
@@ -28,29 +19,10 @@ import numpy as np
 if TYPE_CHECKING:
     from candidefit.fit.procedures import FitState
 
-__all__ = [
-    "WARNING_CODES",
-    "FitWarning",
-    "OUTSIDE_MARGIN",
-    "MAX_RMSE_RATIO",
-    "FOCAL_RANGE",
-    "MAX_YAW_DEG",
-    "SHAPE_UNIT_MAX",
-    "ACTION_UNIT_MAX",
-    "OUTLIER_Z",
-    "OUTLIER_RADIUS_RATIO",
-    "MAX_POSE_ANISOTROPY",
-    "rms_radius",
-    "centred_points",
-    "numeric_warnings",
-    "fit_checks",
-    "pose_checks",
-    "plausibility_checks",
-    "fold_checks",
-    "unit_checks",
-    "outlier_checks",
-    "focal_bounds",
-]
+__all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "FOCAL_RANGE", "MAX_YAW_DEG",
+           "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO", "MAX_POSE_ANISOTROPY",
+           "rms_radius", "centred_points", "numeric_warnings", "fit_checks", "pose_checks", "plausibility_checks",
+           "fold_checks", "unit_checks", "outlier_checks", "focal_bounds"]
 
 #: Every warning code, with what it means. A result's ``warnings`` hold only these codes.
 WARNING_CODES: dict[str, str] = {
@@ -110,14 +82,11 @@ MAX_POSE_ANISOTROPY = 1.2
 
 
 class FitWarning(str):
-    """One warning of a fit: the string ``"code: message"``, with :attr:`code` and :attr:`message`.
+    """One warning of a fit: the string ``"code: message"`` (``code`` a key of :data:`WARNING_CODES`).
 
-    Parameters
-    ----------
-    code : str
-        A key of :data:`WARNING_CODES`.
-    message : str
-        What happened, with the numbers.
+    >>> w = FitWarning("mesh_folded", "2 triangles folded")
+    >>> w, w.code, w.message
+    ('mesh_folded: 2 triangles folded', 'mesh_folded', '2 triangles folded')
     """
 
     def __new__(cls, code: str, message: str):

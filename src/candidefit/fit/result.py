@@ -28,6 +28,7 @@ from candidefit.geometry.cameras import Camera, camera_from_dict
 from candidefit.geometry.rotations import R_FRONTAL
 from candidefit.io import mesh as mesh_io
 from candidefit.model.candide import CandideModel, lookup_unit
+from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitPose", "FitWarning", "MESH_FRAMES",
@@ -252,9 +253,7 @@ class FitResult:
             pygltflib, or the file cannot be written.
         """
         if file_type == MORPH_GLB or (file_type is None and str(path).lower().endswith("." + MORPH_GLB)):
-            from candidefit.io.gltf import save_glb
-
-            return save_glb(path, self._glb_bytes(model))
+            return write_file(path, self._glb_bytes(model))
         v, t, uv = self._mesh_arrays(frame)
         return mesh_io.export_mesh(v, t, path, file_type, vertex_colors, uv)
 

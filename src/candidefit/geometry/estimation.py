@@ -33,11 +33,6 @@ _NULLSPACE_TOL = 1e-10  # relative second-smallest singular value of the DLT mat
 _DLT_GAP = 1e-4
 
 
-# --------------------------------------------------------------------------------------------
-# estimation
-# --------------------------------------------------------------------------------------------
-
-
 def _correspondences(X: Any, x: Any, weights: Any, min_points: int, what: str):
     X = np.asarray(X, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -84,37 +79,20 @@ def _check_spread(X: np.ndarray, w: np.ndarray | None, what: str, dims: int) -> 
 
 
 def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
-    """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
+    """Camera matrix (3, 4) from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
 
-    Both point sets are normalised isotropically (centroid at 0, mean distance sqrt(3) resp.
-    sqrt(2)), the homogeneous system ``A p = 0`` (two rows per point) is solved -- its unit null
-    vector: by inverse iteration on ``AᵀA`` where the eigenvalue gap is certified
-    (:func:`candidefit.geometry.kernels.dlt_null_vector`, within about 1e-12 of the SVD's), else by
-    SVD -- and the normalisation is undone. The result is scaled so that ``|P[2, :3]| = 1`` and
-    ``det P[:, :3] > 0``; then ``P[2] @ [X; 1]`` is the depth of ``X`` (positive in front).
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points, N >= 6, not all on one plane.
-    x : array_like, shape (N, 2)
-        Their pixel positions.
-    weights : array_like, shape (N,), optional
-        Non-negative weights multiplying each point's squared algebraic residual (0 drops it).
-    validate : bool
-        Check shapes, finiteness and degeneracy first (default). An iterative caller that has
-        validated the same point configuration once may pass False to skip the checks.
-
-    Returns
-    -------
-    ndarray, shape (3, 4)
+    Both point sets are normalised isotropically, the unit null vector of ``A p = 0`` is found by
+    inverse iteration on ``AᵀA`` where the eigenvalue gap is certified
+    (:func:`candidefit.geometry.kernels.dlt_null_vector`), else by SVD, and the normalisation is
+    undone; ``|P[2, :3]| = 1`` and ``det P[:, :3] > 0``, so ``P[2] @ [X; 1]`` is the depth of ``X``.
+    ``weights`` multiply each point's squared algebraic residual (0 drops it); ``validate=False``
+    skips the checks (an iterative caller that checked the configuration once).
 
     Raises
     ------
     InputError
-        Fewer than 6 points, NaN/inf, mismatched shapes, 3D points collinear or coplanar,
-        image points collinear, or a solution that is not unique (second-smallest singular
-        value of the DLT matrix below 1e-10 relative).
+        Fewer than 6 points, NaN/inf, mismatched shapes, 3D points collinear or coplanar, image
+        points collinear, or no unique solution (second-smallest singular value below 1e-10 relative).
     """
     what = "projective DLT"
     if validate:
@@ -149,16 +127,8 @@ def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray
                                   ) -> tuple[np.ndarray, float, np.ndarray]:
-    """The closed-form weak-perspective camera of :func:`estimate_weak_perspective` (H&Z Algorithm
-    7.2 and the nearest scaled rotation) for checked points.
-
-    Returns
-    -------
-    R : ndarray (3, 3)
-    scale : float
-    t : ndarray (2,)
-        Pixels.
-    """
+    """``(R, scale, t)`` of the closed-form weak-perspective camera of :func:`estimate_weak_perspective`
+    for checked points."""
     R, s, t, _ = weak_perspective_affine(X, x, w)
     return R, s, t
 
@@ -182,33 +152,20 @@ def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
 
 def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
                               refine: bool = False) -> WeakPerspectiveCamera:
-    """Closed-form weak-perspective camera, e.g. as an initialisation.
-
-    Solves the (weighted) affine least squares ``x ≈ A X + b`` (H&Z Algorithm 7.2, Gold
-    Standard for affine cameras, with centred points), then replaces ``A`` by the nearest
-    scaled rotation ``s R[:2]`` (SVD ``A = U Σ V^T`` -> ``R[:2] = U V^T``, ``s = mean(Σ)``,
-    ``R[2] = R[0] x R[1]``) and sets ``t = x̄ - s R[:2] X̄``.
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points, N >= 4, not coplanar.
-    x : array_like, shape (N, 2)
-    weights : array_like, shape (N,), optional
-        Non-negative weights of the squared residuals.
-    refine : bool
-        If true, polish the closed-form result by nonlinear least squares of the (weighted)
-        reprojection error: damped Gauss–Newton to convergence
-        (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
-
-    Returns
-    -------
-    WeakPerspectiveCamera
+    """Closed-form weak-perspective camera: the (weighted) affine least squares ``x ≈ A X + b``
+    (H&Z Algorithm 7.2), ``A`` replaced by the nearest scaled rotation ``s R[:2]`` (``R[:2] = U Vᵀ``,
+    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``; ``refine`` polishes it by damped Gauss–Newton to
+    convergence (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
 
     Raises
     ------
     InputError
-        Too few points, NaN/inf, coplanar 3D points or collinear image points.
+        Fewer than 4 points, NaN/inf, coplanar 3D points or collinear image points.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
+    >>> cam = estimate_weak_perspective(X, 100.0 * X[:, :2] + [320.0, 240.0])
+    >>> round(cam.scale, 9), cam.t.round(9).tolist()
+    (100.0, [320.0, 240.0])
     """
     what = "weak-perspective estimate"
     X, x, w = _correspondences(X, x, weights, 4, what)

@@ -34,27 +34,11 @@ _C = TypeVar("_C")
 
 @dataclass(frozen=True)
 class StoppingRule:
-    """When :func:`refine_camera` stops, and how it damps.
-
-    Parameters
-    ----------
-    max_steps : int
-        Linearisations at most (each followed by one :func:`damped_step`).
-    max_tries : int
-        Damped solves per linearisation before giving up (the step then ends the loop).
-    max_solves : int or None
-        Damped solves in all (accepted and rejected), None: no limit.
-    rtol : float
-        The loop ends after an accepted step that lowered the cost by at most ``rtol`` times the
-        cost (0: never; an accepted step always lowers it).
-    invalid_stops : bool
-        A step leaving the valid parameters (``camera.stepped`` raising InputError) ends the
-        loop; otherwise it counts as a rejected step.
-    mu0 : float
-        The damping ``μ`` to start with (relative to the diagonal of ``JᵀJ``).
-    mu_min : float
-        Smallest ``μ`` after an accepted step (``μ`` is divided by 10 after each).
-    """
+    """When :func:`refine_camera` stops, and how it damps: at most ``max_steps`` linearisations,
+    ``max_tries`` damped solves per linearisation and ``max_solves`` in all (None: no limit); it
+    ends after an accepted step lowering the cost by at most ``rtol`` of it; ``invalid_stops``: a
+    step leaving the valid parameters (``stepped`` raising InputError) ends the loop, else it is
+    a rejected step; ``mu0`` the first damping (relative to diag ``JᵀJ``), ``mu_min`` its floor."""
 
     max_steps: int
     max_tries: int
@@ -75,52 +59,22 @@ CONVERGED = StoppingRule(max_steps=200, max_tries=10, rtol=1e-15)
 
 
 def lu_solve(H: np.ndarray, g: np.ndarray, mu: float, floor: float = 1e-12) -> np.ndarray:
-    """The damped Gauss–Newton step ``δ = −(H + μ·diag H + ε I)⁻¹ g`` (LU, ``ε = floor``).
+    """The damped Gauss–Newton step ``δ = −(H + μ·diag H + ε I)⁻¹ g`` (LU, ``ε = floor``;
+    ``H = JᵀJ``, ``g = Jᵀr``).
 
-    Parameters
-    ----------
-    H : ndarray (n, n)
-        ``JᵀJ``.
-    g : ndarray (n,)
-        ``Jᵀr``.
-    mu : float
-    floor : float
-
-    Returns
-    -------
-    ndarray (n,)
+    >>> lu_solve(np.eye(2), np.array([2.0, -4.0]), 1.0, 0.0).tolist()
+    [-1.0, 2.0]
     """
     return -np.linalg.solve(H + np.diag(mu * np.diag(H) + floor), g)
 
 
 def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarray], _T | None], mu: float,
                 max_tries: int = 8, mu_min: float = 1e-9) -> tuple[_T | None, float, int]:
-    """One Levenberg–Marquardt step: ``δ = solve(μ)``, taken if ``trial(δ)`` lowers the cost;
-    otherwise ``μ`` grows tenfold and the step is solved again (up to ``max_tries`` times);
-    after an accepted step ``μ`` shrinks tenfold (not below ``mu_min``).
-
-    Parameters
-    ----------
-    solve : callable
-        ``solve(μ) -> δ``, the damped normal equations of the current linearisation (e.g.
-        :func:`lu_solve`, or the fit's compiled block Gauss–Seidel).
-    trial : callable
-        ``trial(δ) -> state or None``: the state after the step, None when it does not lower
-        the cost.
-    mu : float
-        The damping to start with.
-    max_tries : int
-    mu_min : float
-
-    Returns
-    -------
-    state : object or None
-        ``trial``'s state of the accepted step, None if none lowered the cost.
-    mu : float
-        The damping after the step.
-    tries : int
-        Damped solves made.
-    """
+    """One Levenberg–Marquardt step: ``δ = solve(μ)`` (the damped normal equations of the current
+    linearisation), taken if ``trial(δ)`` (the state after the step, None when it does not lower
+    the cost) is not None; otherwise ``μ`` grows tenfold and the step is solved again (up to
+    ``max_tries`` times); after an accepted step ``μ`` shrinks tenfold (not below ``mu_min``).
+    Returns ``(state or None, μ, damped solves made)``."""
     for k in range(max_tries):
         state = trial(solve(mu))
         if state is not None:
@@ -135,32 +89,11 @@ class _InvalidStep(Exception):
 
 def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: Any = None,
                   solve: Callable[[np.ndarray, np.ndarray, float], np.ndarray] = lu_solve) -> _C:
-    """The camera minimising ``Σ w_i ‖P(X_i) − x_i‖²`` over its parameters for fixed points (the
-    landmark term of Eq. 10), by damped Gauss–Newton steps (:func:`damped_step`) from ``camera``.
-
-    Each linearisation forms ``H = JᵀJ``, ``g = Jᵀr`` (``r`` the weighted residuals, ``J`` the
-    camera's ``jacobian_params``); a step is taken only if it strictly lowers ``|r|²``.
-
-    Parameters
-    ----------
-    camera : Camera
-        The start (any camera with ``project``, ``jacobian_params`` and ``stepped``).
-    X : ndarray (N, 3)
-        Model points.
-    x : ndarray (N, 2)
-        Their image points, pixels.
-    rule : StoppingRule
-        E.g. :data:`CAMERA_STEP`, :data:`CONVERGED`.
-    weights : ndarray (N,), optional
-        Non-negative weights of the squared residuals (default all 1).
-    solve : callable
-        ``solve(H, g, μ) -> δ`` (default :func:`lu_solve`).
-
-    Returns
-    -------
-    Camera
-        Of the same class; ``camera`` itself when no step lowered the error.
-    """
+    """The camera minimising ``Σ w_i ‖P(X_i) − x_i‖²`` over its parameters for fixed points X (N, 3)
+    seen at x (N, 2) (the landmark term of Eq. 10), by damped Gauss–Newton steps
+    (:func:`damped_step`, ``solve(H, g, μ) -> δ``) from ``camera`` under ``rule``; each step is
+    taken only if it strictly lowers ``|r|²``. Returns a camera of the same class, ``camera``
+    itself when no step lowered the error."""
     x = np.asarray(x, dtype=float)
     sw = None if weights is None else np.sqrt(np.asarray(weights, dtype=float))[:, None]
     cam: Any = camera

@@ -36,22 +36,10 @@ def _interruption_in(exc: BaseException) -> KeyboardInterrupt | None:
 
 
 def interruptible(kernel):
-    """``kernel`` (a compiled function) behind a call that lets an interruption through as itself.
-
-    A SIGINT/SIGTERM whose Python handler raises (:func:`candidefit.util.signals.signals_raise`)
-    while numba converts a kernel's arguments or results reaches the caller as a ``SystemError``
-    ("returned a result with an exception set") caused by the :class:`KeyboardInterrupt`; this
-    re-raises the interruption instead, so that the commands report it as one.
-
-    Parameters
-    ----------
-    kernel : numba dispatcher
-
-    Returns
-    -------
-    callable
-        With the kernel's arguments and results; ``.kernel`` is the dispatcher.
-    """
+    """``kernel`` (a numba dispatcher, kept as ``.kernel``) behind a call that lets an interruption
+    through as itself: a SIGINT/SIGTERM whose handler raises while numba converts arguments or
+    results reaches the caller as a ``SystemError`` caused by the :class:`KeyboardInterrupt`;
+    this re-raises the interruption instead."""
     @functools.wraps(kernel.py_func)
     def call(*args):
         try:
@@ -83,21 +71,9 @@ def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Projections (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
-    (``M = P[:, :3]``) and ``∂x/∂vec(P)`` (row-major: ``[X̃/w, 0, −x X̃/w]`` and
-    ``[0, X̃/w, −y X̃/w]``, ``X̃ = [X; 1]``).
-
-    Parameters
-    ----------
-    P : ndarray (3, 4)
-    X : ndarray (N, 3)
-
-    Returns
-    -------
-    x : ndarray (N, 2)
-    J_points : ndarray (N, 2, 3)
-    J_params : ndarray (N, 2, 12)
-    """
+    """Projections x (N, 2) (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
+    (N, 2, 3; ``M = P[:, :3]``) and ``∂x/∂vec(P)`` (N, 2, 12; row-major: ``[X̃/w, 0, −x X̃/w]``
+    and ``[0, X̃/w, −y X̃/w]``, ``X̃ = [X; 1]``)."""
     n = X.shape[0]
     x = np.empty((n, 2))
     Jx = np.empty((n, 2, 3))
@@ -152,27 +128,9 @@ def _normaliser(Y, w):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The homogeneous system ``A p = 0`` of the normalised DLT (H&Z Algorithm 7.1): both point
-    sets normalised isotropically (U, T), two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]`` and
-    ``[0, X̃ᵀ, −v X̃ᵀ]`` of the normalised points), each weighted by ``√w`` when ``weighted``.
-
-    Parameters
-    ----------
-    X : ndarray (N, 3)
-    x : ndarray (N, 2)
-    w : ndarray (N,)
-        Non-negative weights of the squared algebraic residuals.
-    weighted : bool
-        Whether to apply ``w`` to the rows (False: all ones, the rows as they are).
-
-    Returns
-    -------
-    A : ndarray (2N, 12)
-    U : ndarray (4, 4)
-        The normalisation of X.
-    T : ndarray (3, 3)
-        The normalisation of x.
-    """
+    """``(A, U, T)``: the homogeneous system ``A p = 0`` (2N, 12) of the normalised DLT (H&Z
+    Algorithm 7.1) of X (N, 3) and x (N, 2), both normalised isotropically (U (4, 4), T (3, 3)),
+    two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]``, ``[0, X̃ᵀ, −v X̃ᵀ]``), weighted by ``√w`` when ``weighted``."""
     n = X.shape[0]
     U = _normaliser(X, w)
     T = _normaliser(x, w)
@@ -330,23 +288,9 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt.py)
-    """The camera of the normalised DLT's solution ``p`` (H&Z Algorithm 7.1, last step):
-    ``P = T⁻¹ P̃ U`` (``P̃`` = p row-major), scaled so that ``‖P[2, :3]‖ = 1`` (or ``‖P‖ = 1``
-    for an affine-like P) with ``det P[:, :3] > 0`` (else the points' mean depth positive).
-
-    Parameters
-    ----------
-    p : ndarray (12,)
-    U : ndarray (4, 4)
-    T : ndarray (3, 3)
-        The normalisations of :func:`dlt_system` (T an isotropic similarity).
-    X : ndarray (N, 3)
-        The 3D points (for the sign of an affine-like P).
-
-    Returns
-    -------
-    ndarray (3, 4)
-    """
+    """The camera (3, 4) of the normalised DLT's solution ``p`` (12,) (H&Z Algorithm 7.1, last step):
+    ``P = T⁻¹ P̃ U`` (U, T of :func:`dlt_system`), scaled so that ``‖P[2, :3]‖ = 1`` (or ``‖P‖ = 1``
+    for an affine-like P) with ``det P[:, :3] > 0`` (else the mean depth of the points X positive)."""
     B = np.empty((3, 4))
     for r in range(3):
         for c in range(4):

@@ -1,7 +1,5 @@
-"""Rotations: axis-angle (Rodrigues) and its analytic Jacobian, head-pose Euler angles.
-
-Conventions are those of :mod:`candidefit.geometry.cameras`.
-"""
+"""Rotations: axis-angle (Rodrigues) and its analytic Jacobian, head-pose Euler angles
+(conventions: :mod:`candidefit.geometry.cameras`)."""
 
 from __future__ import annotations
 
@@ -34,21 +32,11 @@ R_FRONTAL.setflags(write=False)
 _SMALL_ANGLE = 1e-3  # below this |rvec| the Rodrigues coefficients use their Taylor series
 
 
-# --------------------------------------------------------------------------------------------
-# rotations
-# --------------------------------------------------------------------------------------------
-
-
 def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]_x`` (``[v]_x u = v × u``) of vectors ``v``.
+    """Cross-product matrices ``[v]_x`` (..., 3, 3) (``[v]_x u = v × u``) of vectors ``v`` (..., 3).
 
-    Parameters
-    ----------
-    v : ndarray, shape (..., 3)
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 3)
+    >>> skew([1.0, 2.0, 3.0]) @ np.array([0.0, 0.0, 1.0])
+    array([ 2., -1.,  0.])
     """
     v = np.asarray(v, dtype=float)
     S = np.zeros(v.shape + (3,))
@@ -72,18 +60,13 @@ def _as_rvec(rvec: Any, name: str = "rvec") -> np.ndarray:
 
 
 def rotation_matrix(rvec: Any) -> np.ndarray:
-    """Rotation matrix of an axis-angle vector (Rodrigues' formula).
+    """Rotation matrices (..., 3, 3) of axis-angle vectors (..., 3) in radians (Rodrigues:
+    ``R = I + sin θ [k]_x + (1 - cos θ) [k]_x²``, ``θ = |rvec|``, ``k = rvec/θ``).
 
-    Implements ``R = I + sin(θ) [k]_x + (1 - cos θ) [k]_x²`` with ``θ = |rvec|``, ``k = rvec/θ``.
-
-    Parameters
-    ----------
-    rvec : array_like, shape (3,) or (..., 3)
-        Axis-angle vector(s) in radians.
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (..., 3, 3)
+    >>> np.round(rotation_matrix([0.0, 0.0, np.pi / 2]), 12) + 0.0
+    array([[ 0., -1.,  0.],
+           [ 1.,  0.,  0.],
+           [ 0.,  0.,  1.]])
     """
     r = _as_rvec(rvec)
     flat = np.array(r.reshape(-1, 3))  # writeable copy: scipy rejects read-only buffers
@@ -92,22 +75,9 @@ def rotation_matrix(rvec: Any) -> np.ndarray:
 
 
 def normalized_rotvec(rvec: Any) -> np.ndarray:
-    """The axis-angle vector of the same rotation with angle ``|r| <= π``.
-
-    A rotation by ``θ`` about ``k`` is also one by ``θ - 2πn`` about ``k``; the vector with
-    ``|θ - 2πn| <= π`` is returned (a vector already within ``π`` is returned as given, the same
-    array). Every rotation vector the library produces (cameras, estimates, results, JSON) goes
-    through this function; compare two rotations by :func:`rotation_angle`, not by their vectors
-    (near ``|r| = π`` the same rotation has two vectors pointing opposite ways).
-
-    Parameters
-    ----------
-    rvec : array_like, shape (3,) or (..., 3)
-
-    Returns
-    -------
-    ndarray, shape of ``rvec``
-    """
+    """The axis-angle vector of the same rotation with angle ``|r| <= π`` (one already within π is
+    returned as given, the same array). Compare rotations by :func:`rotation_angle`, not by their
+    vectors: near ``|r| = π`` one rotation has two opposite vectors."""
     r = _as_rvec(rvec)
     th = np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
     if np.all(th <= np.pi):
@@ -117,17 +87,8 @@ def normalized_rotvec(rvec: Any) -> np.ndarray:
 
 
 def rotation_angle(R1: Any, R2: Any) -> np.ndarray | float:
-    """Geodesic angle (radians, in [0, π]) between rotations ``R1`` and ``R2``: the angle of
-    ``R1ᵀ R2``.
-
-    Parameters
-    ----------
-    R1, R2 : array_like, shape (3, 3) or (..., 3, 3) (broadcast together)
-
-    Returns
-    -------
-    float or ndarray
-    """
+    """Geodesic angle (radians, in [0, π]) between rotations ``R1`` and ``R2`` (..., 3, 3,
+    broadcast): the angle of ``R1ᵀ R2``."""
     R1, R2 = _check_rotation(R1, "R1"), _check_rotation(R2, "R2")
     D = np.swapaxes(R1, -1, -2) @ R2
     ang = Rotation.from_matrix(np.array(D.reshape(-1, 3, 3))).magnitude().reshape(D.shape[:-2])
@@ -148,22 +109,12 @@ def _check_rotation(R: Any, name: str = "R") -> np.ndarray:
 
 
 def axis_angle_from_matrix(R: Any) -> np.ndarray:
-    """Axis-angle vector of a rotation matrix (inverse of :func:`rotation_matrix`).
-
-    Parameters
-    ----------
-    R : array_like, shape (3, 3) or (..., 3, 3)
-        Proper rotation matrices (orthonormal to 1e-6, determinant +1).
-
-    Returns
-    -------
-    ndarray, shape (3,) or (..., 3)
-        Axis-angle vectors with angle in [0, π].
+    """Axis-angle vectors (angle in [0, π]) of rotation matrices (inverse of :func:`rotation_matrix`).
 
     Raises
     ------
     InputError
-        If ``R`` is not a rotation matrix.
+        If ``R`` is not a rotation matrix (orthonormal to 1e-6, determinant +1).
     """
     R = _check_rotation(R)
     out = Rotation.from_matrix(np.array(R.reshape(-1, 3, 3))).as_rotvec()
@@ -171,23 +122,10 @@ def axis_angle_from_matrix(R: Any) -> np.ndarray:
 
 
 def rotation_matrix_jacobian(rvec: Any) -> np.ndarray:
-    """Analytic derivative of the Rodrigues rotation matrix with respect to ``rvec``.
-
-    With ``K = [r]_x``, ``R = I + A(θ) K + B(θ) K²``, ``A = sin θ/θ``, ``B = (1 - cos θ)/θ²``,
-    ``dR/dr_i = C r_i K + A [e_i]_x + D r_i K² + B ([e_i]_x K + K [e_i]_x)`` where
-    ``C = A'/θ`` and ``D = B'/θ``. This equals Gallego & Yezzi (2015), Eq. (9), but stays exact
-    at ``rvec = 0`` (Taylor series of ``A, B, C, D`` for ``θ < 1e-3``), where it gives
-    ``dR/dr_i = [e_i]_x``.
-
-    Parameters
-    ----------
-    rvec : array_like, shape (3,) or (..., 3)
-
-    Returns
-    -------
-    ndarray, shape (3, 3, 3) or (..., 3, 3, 3)
-        ``J[..., a, b, i] = dR[a, b] / d rvec[i]``.
-    """
+    """``J[..., a, b, i] = dR[a, b] / d rvec[i]`` of the Rodrigues matrix (Gallego & Yezzi 2015,
+    Eq. 9: with ``K = [r]_x``, ``dR/dr_i = C r_i K + A [e_i]_x + D r_i K² + B ([e_i]_x K + K [e_i]_x)``,
+    ``A = sin θ/θ``, ``B = (1 - cos θ)/θ²``, ``C = A'/θ``, ``D = B'/θ``), exact at ``rvec = 0``
+    (Taylor series for ``θ < 1e-3``)."""
     r = _as_rvec(rvec)
     th2 = np.sum(r * r, axis=-1)
     th = np.sqrt(th2)
@@ -213,17 +151,14 @@ def rotation_matrix_jacobian(rvec: Any) -> np.ndarray:
 
 
 def rotation_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:
-    """Camera rotation of a head pose: ``R = R_FRONTAL @ R_y(yaw) @ R_x(pitch) @ R_z(roll)``.
+    """Camera rotation of a head pose (degrees, broadcast): ``R = R_FRONTAL @ R_y(yaw) @ R_x(pitch)
+    @ R_z(roll)`` (positive yaw: the face turns to its own left; pitch: looks down; roll:
+    counter-clockwise in the image).
 
-    Parameters
-    ----------
-    yaw, pitch, roll : float or array_like (broadcast together)
-        Degrees; signs as in the module docstring (positive yaw: face turns to its own left,
-        positive pitch: face looks down, positive roll: counter-clockwise in the image).
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (..., 3, 3)
+    >>> np.allclose(rotation_from_euler(0, 0, 0), R_FRONTAL)
+    True
+    >>> [round(v, 9) for v in euler_from_rotation(rotation_from_euler(30, -10, 5))]
+    [30.0, -10.0, 5.0]
     """
     y, p, r = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (yaw, pitch, roll)))
     if not (np.all(np.isfinite(y)) and np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
@@ -234,19 +169,9 @@ def rotation_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:
 
 
 def euler_from_rotation(R: Any) -> tuple:
-    """Head pose ``(yaw, pitch, roll)`` in degrees of a camera rotation (inverse of
-    :func:`rotation_from_euler`).
-
-    Parameters
-    ----------
-    R : array_like, shape (3, 3) or (..., 3, 3)
-        Rotation from model to camera coordinates.
-
-    Returns
-    -------
-    yaw, pitch, roll : float (or ndarray for batches)
-        yaw and roll in (-180, 180], pitch in [-90, 90].
-    """
+    """Head pose ``(yaw, pitch, roll)`` in degrees (floats, or arrays for a batch) of model-to-camera
+    rotations (inverse of :func:`rotation_from_euler`): yaw and roll in (-180, 180], pitch in
+    [-90, 90] (at ±90, gimbal lock, roll is 0)."""
     R = _check_rotation(R)
     Rh = R_FRONTAL @ R  # R_FRONTAL is its own inverse
     with warnings.catch_warnings():

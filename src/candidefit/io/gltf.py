@@ -44,7 +44,6 @@ from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.io.mesh import MATERIAL_COLOR, outward_triangles, to_trimesh
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
-from candidefit.util.atomic import write_file
 from candidefit.util.files import read_regular_file
 
 __all__ = [
@@ -55,8 +54,6 @@ __all__ = [
     "PhotoView",
     "GlbContent",
     "glb_bytes",
-    "write_glb",
-    "save_glb",
     "track_animation",
     "track_glb_bytes",
     "read_glb",
@@ -81,16 +78,7 @@ def _pygltflib():
 
 @dataclass(frozen=True)
 class HeadPose:
-    """A head pose: model to OpenCV camera coordinates, ``X_cam = scale · R X + t``.
-
-    Attributes
-    ----------
-    rotation : ndarray, shape (3, 3)
-    translation : ndarray, shape (3,)
-        Model units.
-    scale : float
-        1 for the pinhole pose camera.
-    """
+    """A head pose: model to OpenCV camera coordinates, ``X_cam = scale · R X + t`` (``t`` in model units)."""
 
     rotation: np.ndarray
     translation: np.ndarray
@@ -98,12 +86,7 @@ class HeadPose:
 
     def node_transform(self) -> tuple[list[float], list[float], list[float]]:
         """The glTF node's ``rotation`` (unit quaternion x, y, z, w), ``translation`` and ``scale``
-        of ``world = F (scale · R X + t)``, ``F = diag(1, -1, -1)`` (module docstring).
-
-        Returns
-        -------
-        rotation, translation, scale : list of float
-        """
+        of ``world = F (scale · R X + t)``, ``F = diag(1, -1, -1)``."""
         q = Rotation.from_matrix(R_FRONTAL @ np.asarray(self.rotation, dtype=float)).as_quat()
         t = R_FRONTAL @ np.asarray(self.translation, dtype=float)
         return [float(v) for v in q], [float(v) for v in t], [float(self.scale)] * 3
@@ -111,17 +94,8 @@ class HeadPose:
 
 @dataclass(frozen=True)
 class PhotoView:
-    """The photo's camera: a pinhole camera of ``focal_length`` pixels over a ``width`` x
-    ``height`` image, written as a glTF perspective camera at the world's origin (the principal
-    point is taken to be the image centre: glTF cameras have no offset).
-
-    Attributes
-    ----------
-    focal_length : float
-        Pixels.
-    width, height : int
-        Image size, pixels.
-    """
+    """The photo's camera: ``focal_length`` pixels over a ``width`` x ``height`` image, a glTF
+    perspective camera at the origin (the principal point at the image centre: glTF has no offset)."""
 
     focal_length: float
     width: int
@@ -136,17 +110,9 @@ class PhotoView:
 
 @dataclass(frozen=True)
 class MorphAnimation:
-    """Keyframes of a track: one per frame.
-
-    Attributes
-    ----------
-    times : ndarray, shape (F,)
-        Seconds, strictly increasing.
-    weights : ndarray, shape (F, K)
-        Animation parameters per frame.
-    poses : list of HeadPose, optional
-        One per frame (None: the node does not move).
-    """
+    """Keyframes of a track, one per frame: ``times`` (F,) seconds, strictly increasing;
+    ``weights`` (F, K) the animation parameters; ``poses`` one HeadPose per frame (None: the node
+    does not move)."""
 
     times: np.ndarray
     weights: np.ndarray
@@ -203,28 +169,8 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
               track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None,
               view: PhotoView | None = None) -> bytes:
     """The ``.glb`` of a face: base ``v̄ + S·s``, the animation units as morph targets, weights ``a``
-    (Eq. 1), the head pose as node transform, and a track's keyframes (module docstring).
-
-    Parameters
-    ----------
-    model : CandideModel
-    shape : array_like, shape (K_s,)
-        Shape parameters ``s`` (the base mesh).
-    animation : array_like, shape (K_a,)
-        Animation parameters ``a`` (the default morph weights).
-    pose : HeadPose, optional
-        The node transform (None: identity, the face in model coordinates).
-    track : MorphAnimation, optional
-        Keyframes of a track (one animation).
-    extras : mapping, optional
-        JSON-able values added to ``asset.extras.candidefit``.
-    view : PhotoView, optional
-        The photo's camera, written as a second node ``photo camera`` at the origin (looking
-        down −z, as the head pose sees the face).
-
-    Returns
-    -------
-    bytes
+    (Eq. 1), ``pose`` as the node transform (None: model coordinates), a ``track``'s keyframes,
+    ``extras`` in ``asset.extras.candidefit`` and ``view``, the photo's camera, as a second node.
 
     Raises
     ------
@@ -300,45 +246,6 @@ def _animation(lib, blob: _Blob, track: MorphAnimation, k_a: int):
     return lib.Animation(name="track", samplers=samplers, channels=channels)
 
 
-def write_glb(path: str | Path, model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
-              track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None) -> Path:
-    """Write :func:`glb_bytes` to ``path`` atomically (:func:`candidefit.util.atomic.write_file`).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        As :func:`glb_bytes`, or the file cannot be written (naming it).
-    """
-    return save_glb(path, glb_bytes(model, shape, animation, pose, track, extras))
-
-
-def save_glb(path: str | Path, data: bytes) -> Path:
-    """Write the glTF binary ``data`` to ``path`` atomically (:func:`candidefit.util.atomic.write_file`).
-
-    Parameters
-    ----------
-    path : str or Path
-    data : bytes
-        A ``.glb`` (:func:`glb_bytes`, :func:`track_glb_bytes`).
-
-    Returns
-    -------
-    Path
-        ``path``.
-
-    Raises
-    ------
-    InputError
-        The file cannot be written (naming it).
-    """
-    return write_file(path, data)
-
-
 def _cell(value: Any) -> float:
     if value is None or value == "":
         return math.nan
@@ -363,26 +270,10 @@ def _held(values: np.ndarray) -> np.ndarray:
 def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
                     shape: Any = None) -> tuple[np.ndarray, MorphAnimation]:
     """The shape and keyframes of a track table (rows keyed by the long column names,
-    :func:`candidefit.io.tables.long_columns`).
-
-    One keyframe per row at its ``time_s``. A frame without a face (or without a head pose)
-    holds the values of the last frame that had them (the first such frame's before it).
-    The pose is rebuilt from ``yaw_deg``/``pitch_deg``/``roll_deg`` (head angles,
-    :mod:`candidefit.model.frame`: ``rotation_from_euler(...) @ R_HEAD.T``) and ``tx``/``ty``/``tz``.
-
-    Parameters
-    ----------
-    model : CandideModel
-    rows : sequence of mapping
-        The table.
-    shape : array_like, optional
-        The base mesh's shape (the track's shared shape); default the median of the rows'
-        shape columns over the frames with a face.
-
-    Returns
-    -------
-    shape : ndarray
-    animation : MorphAnimation
+    :func:`candidefit.io.tables.long_columns`): one keyframe per row at its ``time_s``; a frame
+    without a face (or head pose) holds the last values (the first frame's before it); the pose from
+    the head angles (``rotation_from_euler(...) @ R_HEAD.T``) and ``tx``/``ty``/``tz``; ``shape``
+    default the median over the frames with a face.
 
     Raises
     ------
@@ -416,22 +307,7 @@ def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
 def track_glb_bytes(model: CandideModel, rows: Sequence[Mapping[str, Any]], shape: Any = None,
                     extras: Mapping[str, Any] | None = None) -> bytes:
     """The ``.glb`` of a track: :func:`track_animation`'s shape as the base, the first keyframe
-    as the default weights and node transform, and the animation.
-
-    Parameters
-    ----------
-    model : CandideModel
-    rows : sequence of mapping
-        The track table (long column names).
-    shape : array_like, optional
-        As :func:`track_animation`.
-    extras : mapping, optional
-        As :func:`glb_bytes`.
-
-    Returns
-    -------
-    bytes
-    """
+    as the default weights and node transform, and the animation."""
     s, track = track_animation(model, rows, shape)
     pose = None if track.poses is None else track.poses[0]
     return glb_bytes(model, s, track.weights[0], pose, track, extras)
@@ -439,32 +315,11 @@ def track_glb_bytes(model: CandideModel, rows: Sequence[Mapping[str, Any]], shap
 
 @dataclass(frozen=True)
 class GlbContent:
-    """What :func:`read_glb` reads back from a ``.glb`` of :func:`glb_bytes`.
-
-    Attributes
-    ----------
-    base : ndarray, shape (N, 3)
-    triangles : ndarray, shape (T, 3)
-    targets : ndarray, shape (K, N, 3)
-    target_names, unit_names : list of str
-    weights : ndarray, shape (K,)
-    rotation, translation, scale : ndarray or None
-        The node's transform (quaternion x, y, z, w); None where the node has none.
-    times : ndarray or None
-        The animation's keyframe times.
-    frame_weights : ndarray (F, K) or None
-    frame_rotations : ndarray (F, 4) or None
-    frame_translations : ndarray (F, 3) or None
-    n_animations : int
-    extras : dict
-        ``asset.extras.candidefit``.
-    camera : dict or None
-        The ``perspective`` of the photo camera (``yfov``, ``aspectRatio``, ``znear``), if any.
-    normals : ndarray, shape (N, 3), or None
-        The base mesh's ``NORMAL``, if any.
-    material : dict or None
-        The primitive's material (``name``, ``doubleSided``, ``baseColorFactor``), if any.
-    """
+    """What :func:`read_glb` reads back from a ``.glb`` of :func:`glb_bytes`: ``base`` (N, 3),
+    ``triangles`` (T, 3), ``targets`` (K, N, 3) and their names, default ``weights`` (K,); the node's
+    ``rotation`` (quaternion x, y, z, w), ``translation``, ``scale`` (None where it has none); the
+    animation's ``times`` and ``frame_*`` keyframes; ``extras`` (``asset.extras.candidefit``); the
+    photo ``camera``'s perspective, the ``normals`` and the ``material``, if any."""
 
     base: np.ndarray
     triangles: np.ndarray
@@ -512,16 +367,7 @@ def _target_position(target: Any) -> int:
 
 
 def read_glb(source: str | Path | bytes) -> GlbContent:
-    """Read back a ``.glb`` of :func:`glb_bytes` (its first mesh, node and animation).
-
-    Parameters
-    ----------
-    source : str, Path or bytes
-        A file or its content.
-
-    Returns
-    -------
-    GlbContent
+    """Read back a ``.glb`` of :func:`glb_bytes` (a file or its bytes; its first mesh, node and animation).
 
     Raises
     ------

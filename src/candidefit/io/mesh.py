@@ -1,5 +1,5 @@
 """Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files (a fit's
-mesh: :meth:`candidefit.fit.result.FitResult.to_trimesh` and :meth:`~candidefit.fit.result.FitResult.export`).
+mesh: :meth:`candidefit.fit.result.FitResult.export`).
 
 Meshes are built with ``process=False``, so the vertex order of the model is kept and the
 vertices no triangle uses (9 of CANDIDE-3's 113) are kept too: vertex ``i`` of a written file is
@@ -41,8 +41,8 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import write_file
 from candidefit.util.files import check_regular_file
 
-__all__ = ["MESH_FILE_TYPES", "MATERIAL_COLOR", "to_trimesh", "mesh_bytes", "export_mesh", "read_mesh",
-           "mesh_file_type", "outward_triangles"]
+__all__ = ["MESH_FILE_TYPES", "MATERIAL_COLOR", "to_trimesh", "export_mesh", "read_mesh", "mesh_file_type",
+           "outward_triangles"]
 
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
@@ -99,21 +99,10 @@ def _consistent_winding(faces: bytes, n_vertices: int) -> np.ndarray:
 
 
 def outward_triangles(triangles, model_vertices) -> np.ndarray:
-    """The triangles wound counter-clockwise seen from outside the face (the OBJ and glTF rule):
-    consistently across shared edges, and so that the area-weighted normals sum toward +z of
-    ``model_vertices`` (model coordinates: z toward the viewer, out of the face). Each triangle
-    keeps its vertices (in another order); the triangles keep their order.
-
-    Parameters
-    ----------
-    triangles : array_like of int, shape (T, 3)
-    model_vertices : array_like, shape (N, 3)
-        The mesh in model coordinates (``v̄`` or a fitted ``v̂``).
-
-    Returns
-    -------
-    ndarray of int64, shape (T, 3)
-    """
+    """The triangles (T, 3) wound counter-clockwise seen from outside the face (the OBJ and glTF
+    rule): consistently across shared edges, their area-weighted normals summing toward +z of
+    ``model_vertices`` (N, 3; model coordinates: z out of the face). Triangles keep their order and
+    vertices."""
     v, t, _ = _check_arrays(model_vertices, triangles, None)
     t = _consistent_winding(t.tobytes(), len(v)).copy()
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
@@ -135,31 +124,15 @@ def _unit_normals(mesh) -> np.ndarray:
 
 
 def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
-    """A :class:`trimesh.Trimesh` of the given vertices and triangles, vertex order kept, with
-    unit vertex normals and, when ``uv`` is given, texture coordinates and a material.
-
-    Parameters
-    ----------
-    vertices : array_like, shape (N, 3)
-        Vertex positions, e.g. ``model.vertices`` or the output of :func:`candidefit.model.candide.deform`.
-    triangles : array_like of int, shape (T, 3)
-        Vertex indices of each triangle (``model.triangles``).
-    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
-        RGB(A) per vertex: ``uint8`` 0..255, or floats 0..1.
-    uv : array_like, shape (N, 2), optional
-        Texture coordinates (origin at the image's bottom left, as in OBJ), with a double-sided
-        material of :data:`MATERIAL_COLOR`; ignored when ``vertex_colors`` are given.
-
-    Returns
-    -------
-    trimesh.Trimesh
-        Built with ``process=False``: no vertex is merged, reordered or dropped, so vertices
-        used by no triangle are kept (``len(mesh.vertices) == N``).
+    """A :class:`trimesh.Trimesh` of vertices (N, 3) and triangles (T, 3), built with
+    ``process=False`` (no vertex merged, reordered or dropped), with unit vertex normals, the
+    ``vertex_colors`` (N, 3|4; uint8 or floats 0..1) or else the texture coordinates ``uv`` (N, 2;
+    origin bottom left) with a double-sided material of :data:`MATERIAL_COLOR`.
 
     Raises
     ------
     InputError
-        If the shapes are wrong, a vertex or uv is not finite or a triangle names a missing vertex.
+        Wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex.
     """
     import trimesh
 
@@ -177,24 +150,16 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
 
 
 def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str:
-    """The mesh file type for ``path``: ``file_type`` if given, else the path's suffix.
-
-    Parameters
-    ----------
-    path : str or Path or None
-        None only with ``file_type`` given.
-    file_type : str, optional
-        One of :data:`MESH_FILE_TYPES`, with or without a leading dot, any case.
-
-    Returns
-    -------
-    str
-        The lower-case type, e.g. ``"obj"``.
+    """The lower-case mesh file type (``"obj"``): ``file_type`` (with or without a dot, any case)
+    if given, else ``path``'s suffix.
 
     Raises
     ------
     InputError
-        If the type is not one of :data:`MESH_FILE_TYPES` (the error names ``path``).
+        If the type is not one of :data:`MESH_FILE_TYPES` (naming ``path``).
+
+    >>> mesh_file_type("face.OBJ"), mesh_file_type(None, ".Ply")
+    ('obj', 'ply')
     """
     if file_type is None:
         if path is None:
@@ -209,61 +174,11 @@ def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str
     return ft
 
 
-def mesh_bytes(vertices, triangles, file_type: str, vertex_colors=None, path: str | Path | None = None,
-               uv=None) -> bytes:
-    """The mesh encoded as a file of type ``file_type`` (OBJ, PLY, GLB, OFF or STL), in memory.
-
-    Parameters
-    ----------
-    vertices : array_like, shape (N, 3)
-    triangles : array_like of int, shape (T, 3)
-    file_type : str
-        One of :data:`MESH_FILE_TYPES` (with or without a dot, any case).
-    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
-    path : str or Path, optional
-        Named by the errors.
-    uv : array_like, shape (N, 2), optional
-        Texture coordinates (:func:`to_trimesh`).
-
-    Returns
-    -------
-    bytes
-
-    Raises
-    ------
-    InputError
-        Unknown file type or bad arrays.
-    """
-    ft = mesh_file_type(path, file_type)
-    mesh = to_trimesh(vertices, triangles, vertex_colors, uv)
-    data = mesh.export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
-    if ft == "obj":  # one file: no reference to a material library that is not written
-        data = "".join(ln for ln in data.splitlines(keepends=True) if not ln.startswith(("mtllib ", "usemtl ")))
-    return data.encode("utf-8") if isinstance(data, str) else bytes(data)
-
-
 def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = None,
                 vertex_colors=None, uv=None) -> Path:
-    """Write a mesh file (OBJ, PLY, GLB, OFF or STL), atomically.
-
-    Parameters
-    ----------
-    vertices : array_like, shape (N, 3)
-    triangles : array_like of int, shape (T, 3)
-    path : str or Path
-        Output file; parent directories are created. Written through a temporary file that is
-        renamed on success (:func:`candidefit.util.atomic.write_file`).
-    file_type : str, optional
-        Overrides the type taken from ``path``'s suffix.
-    vertex_colors : array_like, shape (N, 3) or (N, 4), optional
-        Written by OBJ, PLY and GLB.
-    uv : array_like, shape (N, 2), optional
-        Texture coordinates, written by OBJ, PLY and GLB when there are no vertex colours.
-
-    Returns
-    -------
-    Path
-        ``path``.
+    """Write a mesh file (OBJ, PLY, GLB, OFF or STL by ``path``'s suffix, or ``file_type``)
+    atomically (:func:`candidefit.util.atomic.write_file`); the arrays as :func:`to_trimesh`'s.
+    Returns ``path``.
 
     Raises
     ------
@@ -271,22 +186,16 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
         Unknown file type (naming ``path``), bad arrays, or the file cannot be written.
     """
     path = Path(path)
-    data = mesh_bytes(vertices, triangles, mesh_file_type(path, file_type), vertex_colors, path, uv)
-    return write_file(path, data)
+    ft = mesh_file_type(path, file_type)
+    data = to_trimesh(vertices, triangles, vertex_colors, uv).export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
+    if ft == "obj":  # one file: no reference to a material library that is not written
+        data = "".join(ln for ln in data.splitlines(keepends=True) if not ln.startswith(("mtllib ", "usemtl ")))
+    return write_file(path, data.encode("utf-8") if isinstance(data, str) else bytes(data))
 
 
 def read_mesh(path: str | Path):
-    """Read a mesh file written by :func:`export_mesh` (or any file trimesh reads), order kept.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    trimesh.Trimesh
-        Loaded with ``process=False`` (and ``maintain_order=True`` for OBJ, ``fix_texture=False``
-        for PLY), so the vertices come back in file order, unreferenced ones included.
+    """Read a mesh file written by :func:`export_mesh` (or any file trimesh reads) as a
+    :class:`trimesh.Trimesh`, the vertices in file order, unreferenced ones included.
 
     Raises
     ------

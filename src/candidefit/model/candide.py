@@ -1,5 +1,4 @@
-"""The CANDIDE-3 model object and its deformation ``v̂ = v̄ + S·s + A·a`` (Eq. 1).
-"""
+"""The CANDIDE-3 model object and its deformation ``v̂ = v̄ + S·s + A·a`` (Eq. 1)."""
 
 from __future__ import annotations
 
@@ -23,22 +22,13 @@ __all__ = [
 
 
 def fingerprint_of(arrays: Sequence[np.ndarray], texts: Sequence[tuple[str | None, ...] | None] = ()) -> str:
-    """SHA-256 (hex) of arrays and tuples of strings, each with its dtype and shape or length, so
-    that equal content gives the same digest and different content (or the same numbers in
-    another shape) does not.
+    """SHA-256 (64 hex digits) of arrays (as little-endian float64 with ``-0.0`` as ``0.0``, int64
+    or bool) and tuples of names, each with its dtype and shape or length: equal content gives the
+    same digest, other content (or the same numbers in another shape) another; ``None`` (no names)
+    and ``None`` items hash apart from any string.
 
-    Parameters
-    ----------
-    arrays : sequence of ndarray
-        Hashed as contiguous little-endian float64 (``-0.0`` as ``0.0``), int64 or bool by
-        their kind.
-    texts : sequence of (tuple of (str or None)) or None
-        Names; ``None`` (no names) and ``None`` items are hashed apart from any string.
-
-    Returns
-    -------
-    str
-        64 hexadecimal digits.
+    >>> fingerprint_of([np.zeros(2)]) == fingerprint_of([-np.zeros(2)]) != fingerprint_of([np.zeros((1, 2))])
+    True
     """
     h = hashlib.sha256()
     for part in arrays:
@@ -64,30 +54,17 @@ def _unit_id(name: str) -> str:
 
 @dataclass(frozen=True, eq=False)
 class CandideModel:
-    """A CANDIDE-3 model.
+    """A CANDIDE-3 model: neutral ``vertices`` ``v̄`` (N, 3; model units, x to the face's left, y
+    up, z toward the viewer), ``triangles`` (T, 3), the shape matrix ``S`` (``shape_units``, 3N x
+    K_s) and animation matrix ``A`` (``animation_units``, 3N x K_a), rows interleaved by vertex
+    (row ``3*i + d``: coordinate d of vertex i), the unit names in file order, their MPEG-4 FAP
+    units (``MNS``; None), the file's default parameters, global motion and texture lines (kept
+    for writing it back), and the ``path`` it was read from.
 
-    Attributes
-    ----------
-    vertices : ndarray, shape (N, 3)
-        Neutral vertices ``v̄`` (model units, x to the face's left, y up, z toward the viewer).
-    triangles : ndarray of int, shape (T, 3)
-        Vertex indices of each triangle.
-    shape_units : ndarray, shape (3N, K_s)
-        Shape matrix ``S``, rows interleaved by vertex.
-    animation_units : ndarray, shape (3N, K_a)
-        Animation matrix ``A``, rows interleaved by vertex.
-    shape_unit_names, animation_unit_names : tuple of str
-        Unit names in file order (inner white space collapsed).
-    animation_unit_fap_units : tuple of (str or None)
-        The MPEG-4 FAP unit (e.g. ``MNS``) named in a unit's second comment line, if any.
-    animation_parameters, shape_parameters : ndarray
-        Default parameter values from the file's parameter sections (zeros where not listed).
-    global_motion : ndarray, shape (3, 3)
-        The file's global motion block (rotation, scale, translation rows).
-    texture : tuple of str
-        Raw lines of the texture section, kept for writing the file back.
-    path : Path or None
-        Where the model was read from.
+    >>> S, A = np.eye(6, 1), np.eye(6, 2, -3)  # S moves vertex 0 along x; A's 2nd unit vertex 1 along y
+    >>> m = CandideModel(np.zeros((2, 3)), [], S, A, ("S0",), ("AUV0 a", "FAP3 b"), (None, None))
+    >>> m.deform([1.0], [0.0, 2.0]).tolist(), m.animation_unit_ids
+    ([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]], ('AUV0', 'FAP3'))
     """
 
     vertices: np.ndarray
@@ -209,18 +186,10 @@ class CandideModel:
 
     @cached_property
     def fingerprint(self) -> str:
-        """The model's identity: SHA-256 over ``v̄`` (:attr:`vertices`), :attr:`triangles`,
-        ``S``, ``A`` and the shape and animation unit names (:func:`fingerprint_of`).
-
-        Not the :attr:`path` (the same model read from two places is one model), nor what the
-        fit never uses (default parameter values, global motion, texture, FAP unit comments).
-        ``==`` and ``hash`` are defined by it; :meth:`equals` compares every field.
-
-        Returns
-        -------
-        str
-            64 hexadecimal digits (computed once; the arrays are read-only).
-        """
+        """The model's identity (64 hex digits): SHA-256 over ``v̄``, the triangles, ``S``, ``A`` and
+        the unit names (:func:`fingerprint_of`), not the :attr:`path` nor what the fit never uses
+        (default parameters, global motion, texture, FAP units). ``==`` and ``hash`` are defined by
+        it; :meth:`equals` compares every field."""
         return fingerprint_of((self.vertices, self.triangles, self.shape_units, self.animation_units),
                               (self.shape_unit_names, self.animation_unit_names))
 
@@ -233,20 +202,8 @@ class CandideModel:
         return int(self.fingerprint[:16], 16)
 
     def equals(self, other: CandideModel, atol: float = 0.0) -> bool:
-        """True if both models have the same geometry, units, names, FAP units, default
-        parameters and global motion (within ``atol``); stricter than ``==`` (:attr:`fingerprint`).
-
-        Parameters
-        ----------
-        other : CandideModel
-            The model to compare with (anything else: False).
-        atol : float
-            Absolute tolerance of the array comparisons.
-
-        Returns
-        -------
-        bool
-        """
+        """True if ``other`` is a model with the same geometry, units, names, FAP units, default
+        parameters and global motion (arrays within ``atol``); stricter than ``==``."""
         if not isinstance(other, CandideModel):
             return False
         arrays = ("vertices", "triangles", "shape_units", "animation_units", "animation_parameters",
@@ -277,21 +234,8 @@ def lookup_unit(name, names, ids, what, path=None) -> int:
 
 
 def deform(model: CandideModel, s=None, a=None) -> np.ndarray:
-    """Deformed vertices ``v̂ = v̄ + S·s + A·a`` (Eq. 1 of Grasshof et al.).
-
-    Parameters
-    ----------
-    model : CandideModel
-    s : array_like, shape (K_s,) or (B, K_s), optional
-        Shape parameters; zeros if omitted.
-    a : array_like, shape (K_a,) or (B, K_a), optional
-        Animation (action) parameters; zeros if omitted.
-
-    Returns
-    -------
-    ndarray, shape (N, 3), or (B, N, 3) if either parameter is a batch
-        The deformed vertices. A batch is computed with one matrix product, no Python loop.
-    """
+    """Deformed vertices ``v̂ = v̄ + S·s + A·a`` (Eq. 1 of Grasshof et al.): (N, 3), or (B, N, 3)
+    when ``s`` (K_s,) or ``a`` (K_a,) is a batch (B, K) (one matrix product); None: zeros."""
     parts = []
     for x, k, what in ((s, model.n_shape_units, "s"), (a, model.n_animation_units, "a")):
         x = np.zeros(k) if x is None else np.asarray(x, dtype=np.float64)

@@ -1,5 +1,4 @@
-"""Where the model file is found and installed (environment, user folder, the shared folder).
-"""
+"""Where the model file is found and installed (environment, user folder, the shared folder)."""
 
 from __future__ import annotations
 
@@ -20,11 +19,6 @@ __all__ = [
 
 MODEL_ENV_VAR = "CANDIDEFIT_MODEL"
 MODEL_FILENAME = "candide3.wfm"
-
-
-# ------------------------------------------------------------------------------------------
-# Where the model comes from
-# ------------------------------------------------------------------------------------------
 
 def user_model_path() -> Path:
     """The per-user model location (``platformdirs.user_data_dir('candidefit')/candide3.wfm``)."""
@@ -53,12 +47,9 @@ def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
 
 
 def find_model(path: str | Path | None = None) -> Path:
-    """Locate the CANDIDE-3 model file.
-
-    Looks, in order, at: the explicit ``path``; the environment variable ``CANDIDEFIT_MODEL``;
-    the per-user data directory (:func:`user_model_path`); ``../shared/candide3/candide3.wfm``
-    relative to the repository root. An explicit path or environment variable that names a
-    missing file is an error (it is not silently skipped).
+    """Locate the CANDIDE-3 model file: the explicit ``path``, ``$CANDIDEFIT_MODEL``, the per-user
+    data directory (:func:`user_model_path`), ``../shared/candide3/candide3.wfm`` beside the
+    repository, in that order; an explicit path or variable naming a missing file is an error.
 
     Raises
     ------
@@ -83,19 +74,8 @@ def find_model(path: str | Path | None = None) -> Path:
 
 
 def load_model(path: str | Path | None = None) -> CandideModel:
-    """Find (:func:`find_model`) and read (:func:`read_wfm`) the model.
-
-    Every call reads the file (about 6 ms for CANDIDE-3): nothing is cached, so a changed file
-    is always seen. Read it once and pass the model on to fit many faces.
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        The ``.wfm`` file; default: :func:`find_model`'s search.
-
-    Returns
-    -------
-    CandideModel
+    """Find (:func:`find_model`) and read (:func:`read_wfm`) the model; every call reads the file
+    (about 6 ms, nothing cached): read it once and pass it on to fit many faces.
 
     Raises
     ------
@@ -106,20 +86,8 @@ def load_model(path: str | Path | None = None) -> CandideModel:
 
 
 def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
-    """Validate ``source`` as a CANDIDE-3 model and copy it to the per-user data directory.
-
-    Parameters
-    ----------
-    source : str or Path
-        The ``.wfm`` file; it is parsed first, and nothing is written if it is invalid.
-    dest : str or Path, optional
-        Where to copy it (default :func:`user_model_path`); written atomically.
-
-    Returns
-    -------
-    Path
-        Where the model was installed.
-    """
+    """Validate ``source`` (a ``.wfm``; nothing is written if it is invalid) and copy it atomically
+    to ``dest`` (default :func:`user_model_path`); returns where it was installed."""
     from candidefit.util.atomic import write_file
 
     source = Path(source)

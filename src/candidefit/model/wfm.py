@@ -24,12 +24,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 
-__all__ = [
-    "read_wfm",
-    "parse_wfm",
-    "write_wfm",
-    "format_wfm",
-]
+__all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
 _SECTIONS = {
     "VERTEX LIST": "vertices",
@@ -49,11 +44,6 @@ _FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")
 _FLOAT_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
 _INT_RE = re.compile(r"[+-]?\d+", re.ASCII)
 _NONFINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
-
-
-# ------------------------------------------------------------------------------------------
-# Reading
-# ------------------------------------------------------------------------------------------
 
 _CONTROL_RE = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
 
@@ -341,14 +331,6 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
 def read_wfm(path: str | Path) -> CandideModel:
     """Read a CANDIDE ``.wfm`` model file.
 
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    CandideModel
-
     Raises
     ------
     InputError
@@ -365,11 +347,6 @@ def _read_bytes(path: Path) -> bytes:
     from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
 
     return read_regular_file(path, MODEL_MAX_BYTES, "model")
-
-
-# ------------------------------------------------------------------------------------------
-# Writing
-# ------------------------------------------------------------------------------------------
 
 def _fmt(x: float) -> str:
     return repr(float(x)) if abs(x) >= 1e-6 or x == 0.0 else f"{x:.17g}"

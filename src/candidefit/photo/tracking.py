@@ -19,7 +19,7 @@ from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
-from candidefit.io.gltf import save_glb, track_glb_bytes
+from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tablefiles import csv_text, have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows, short_table
 from candidefit.model.candide import CandideModel
@@ -34,6 +34,7 @@ from candidefit.photo.warmstart import (
     WarmStartGuard,
     fit_tracked_frame,
 )
+from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
@@ -122,7 +123,7 @@ class TrackResult:
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
-        return save_glb(path, self.gltf_bytes(model))
+        return write_file(path, self.gltf_bytes(model))
 
     def openface_rows(self, model: CandideModel | None = None) -> list[dict]:
         """The OpenFace view of :attr:`rows` (:func:`candidefit.io.tables.openface_rows`)."""
