@@ -269,7 +269,7 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     annotated = df[df.source == str(shared_dir / "images" / "einstein.pts")].iloc[0]
     expected = fit_image(shared_dir / "images" / "einstein.jpg", landmarks=read_landmarks(
         shared_dir / "images" / "einstein.pts"), model=model)
-    assert annotated["SU0"] == pytest.approx(expected.faces[0].result.shape[0], abs=1e-12)
+    assert annotated["SU0"] == pytest.approx(expected.faces[0].result.parameters.s[0], abs=1e-12)
     frames = df[df.source == str(video)]
     assert frames.frame.tolist() == [0, 2] and (frames.face == 0).all()
     bad = df[df.error.notna()]
@@ -401,7 +401,7 @@ def test_unit_rows_are_the_library_fits(muct_slice, shared_dir, model):
     sized = LandmarkFile("x", str(pts), 0, image=None, image_size=(600, 800))
     (row,) = sized.rows(state, config)
     expected = fit_image(None, landmarks=read_landmarks(pts), image_size=(600, 800), model=model).faces[0].result
-    assert row["error"] is None and row["SU0"] == expected.shape[0] and row["face"] == 0
+    assert row["error"] is None and row["SU0"] == expected.parameters.s[0] and row["face"] == 0
     (row,) = LandmarkFile("x", str(pts), 0).rows(state, config)
     assert row["error"] == f"{pts}: no photo of the same name beside the landmark file, and no image_size given"
     (row,) = FailedInput("y", "/no/such", 0, message="/no/such: no such file or folder").rows(state, config)

@@ -12,6 +12,7 @@ import candidefit.photo.pipeline
 from candidefit.cli.app import main
 from candidefit.cli.common import FLAG_NAMES, cli_message
 from candidefit.errors import InputError
+from candidefit.fit.checks import FitWarning
 from candidefit.fit.result import FitResult
 from candidefit.photo.pipeline import fit_image
 from candidefit.photo.warmstart import ExponentialSmoother
@@ -42,6 +43,18 @@ def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
     monkeypatch.setattr(candidefit.photo.pipeline, "fit_image", fit)
     monkeypatch.setattr(FitResult, "finite",
                         property(lambda self: id(self) not in bad_ids and real_finite.__get__(self, FitResult)))
+
+
+def _warnings_of_each_fit(monkeypatch, warnings):
+    """Each fit's result gets ``warnings()`` as its warnings (where the Fitter adds its head pose)."""
+    import dataclasses
+
+    import candidefit.fit.fitter
+
+    def with_pose(result):
+        return dataclasses.replace(result, warnings=warnings())
+
+    monkeypatch.setattr(candidefit.fit.fitter, "with_head_pose", with_pose)
 
 
 def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, capsys):
@@ -158,7 +171,7 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
 
     clip = make_clip(shared_dir, tmp_path / "clip.avi", n=4, blank=1)
     codes = iter([("no_head_pose",), (), ("no_head_pose", "landmarks_outside_image")])  # faces of frames 0, 2, 3
-    monkeypatch.setattr(FitResult, "warning_codes", property(lambda self: next(codes, ())), raising=True)
+    _warnings_of_each_fit(monkeypatch, lambda: tuple(FitWarning(c, "x") for c in next(codes, ())))
     assert main(["track", str(clip), "-o", str(tmp_path / "out"), "--no-progress", "--no-video",
                  "--method", "A6-WP", "--no-warm-start"]) == 0
     warnings = _lines(capsys.readouterr().err, "warning")
@@ -169,7 +182,6 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
 def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, tmp_path, monkeypatch, capsys):
     cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
-    from candidefit.fit.checks import FitWarning
     from candidefit.photo.imaging import read_image, write_image
 
     folder = tmp_path / "imgs"
@@ -178,7 +190,7 @@ def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, t
     write_image(folder / "obama.png", cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
     (folder / "obama.jpg").symlink_to(folder / "obama.png")  # OpenCV reads by content
     shown = (FitWarning("face_turned_away", "yaw 95 deg"), FitWarning("not_converged", "200 iterations"))
-    monkeypatch.setattr(FitResult, "warnings", property(lambda self: shown))
+    _warnings_of_each_fit(monkeypatch, lambda: shown)
     args = ["demo", "-o", str(tmp_path / "demo"), "--images", str(folder), "--method", "A6-WP"]
     assert main(args) == 0
     photo = folder / "obama.jpg"
@@ -196,13 +208,14 @@ def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
     import dataclasses
 
     from candidefit.cli.photo import _face_line
+    from candidefit.fit.camera_step import with_head_pose
 
     fit = fit_image(None, landmarks=shared_dir / "images" / "image_0010.pts", image_size=(1280, 1024))
     face = fit.faces[0]
     line = _face_line(0, face)
     assert "yaw/pitch/roll" in line and "nan" not in line
-    deep = dataclasses.replace(face.result, mesh=dataclasses.replace(  # flat rigid points: no pose
-        face.result.mesh, rigid_points=face.result.mesh.rigid_points * [1.0, 1.0, 0.0]))
+    deep = with_head_pose(dataclasses.replace(face.result, pose=None, mesh=dataclasses.replace(  # flat: no pose
+        face.result.mesh, rigid_points=face.result.mesh.rigid_points * [1.0, 1.0, 0.0])))
     assert deep.pose is None
     line = _face_line(0, dataclasses.replace(face, result=deep))
     assert "no head pose" in line and "yaw/pitch/roll" not in line and "nan" not in line

@@ -49,7 +49,7 @@ def _fits(model, faces, method: str, contour: str) -> list[dict]:
         out.append({"iterations": d.iterations, "converged": bool(d.converged), "e_flip": int(d.e_flip),
                     "warnings": [w.code for w in r.warnings], "mse": d.mse_px2, "prior": d.prior,
                     "camera": _digits(r.camera.params),
-                    "parameters": _digits(np.r_[r.parameters.shape, r.parameters.animation])})
+                    "parameters": _digits(np.r_[r.parameters.s, r.parameters.a])})
     return out
 
 

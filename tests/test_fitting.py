@@ -184,8 +184,8 @@ def test_warm_start_and_fixed_shape(model, face):
     r1 = fit_landmarks(f, scheme, model, image_size=SIZE, initial=r0)
     g0, g1 = r0.diagnostics, r1.diagnostics
     assert g1.iterations <= g0.iterations and g1.cost_history[-1] <= g0.cost_history[-1] * (1 + 1e-9)
-    r2 = fit_landmarks(f, scheme, model, image_size=SIZE, fixed_shape=r0.shape)
-    assert np.array_equal(r2.shape, r0.shape) and r2.parameters.estimated_shape == ()
+    r2 = fit_landmarks(f, scheme, model, image_size=SIZE, fixed_shape=r0.parameters.s)
+    assert np.array_equal(r2.parameters.s, r0.parameters.s) and r2.parameters.estimated_shape == ()
 
 
 def test_a_fit_does_not_depend_on_the_fits_before_it(model, face):
@@ -348,7 +348,7 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
 
 
 def _same_result(r1, r2):
-    assert np.array_equal(r1.shape, r2.shape) and np.array_equal(r1.animation, r2.animation)
+    assert np.array_equal(r1.parameters.s, r2.parameters.s) and np.array_equal(r1.parameters.a, r2.parameters.a)
     assert np.array_equal(r1.camera.matrix, r2.camera.matrix)
     assert np.array_equal(r1.mesh.projected_landmarks, r2.mesh.projected_landmarks)
     g1, g2 = r1.diagnostics, r2.diagnostics

@@ -100,10 +100,10 @@ def test_a_failing_step_leaves_no_file_and_the_old_set(einstein_fit, model, tmp_
     before = {n: (tmp_path / n).read_bytes() for n in os.listdir(tmp_path)}
     from candidefit.fit.result import FitResult
 
-    def broken(self):
+    def broken(self, *args, **kwargs):
         raise AttributeError("'ProjectiveCamera' object has no attribute 'R'")
 
-    monkeypatch.setattr(FitResult, "camera_vertices", broken)
+    monkeypatch.setattr(FitResult, "export", broken)
     with pytest.raises(AttributeError):
         write_outputs(replace(einstein_fit, faces=einstein_fit.faces * 2), tmp_path, model=model)
     assert {n: (tmp_path / n).read_bytes() for n in os.listdir(tmp_path)} == before  # no orphans

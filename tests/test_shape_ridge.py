@@ -125,9 +125,9 @@ def test_a_unit_weighted_alone_shrinks_more_and_the_cost_holds_the_weighted_ridg
         ones = fit_landmarks(f.landmarks, scheme, model, shape_ridge=(1,) * ks, **kw)
         assert np.array_equal(ones.parameters.s, uni.parameters.s)
         assert ones.diagnostics.mse_px2 == uni.diagnostics.mse_px2
-        assert abs(one.shape[j]) < abs(uni.shape[j]) < abs(free.shape[j])
+        assert abs(one.parameters.s[j]) < abs(uni.parameters.s[j]) < abs(free.parameters.s[j])
         others = np.arange(ks) != j
-        assert np.sum(d2[others] * one.shape[others] ** 2) > np.sum(d2[others] * uni.shape[others] ** 2)
+        assert np.sum(d2[others] * one.parameters.s[others] ** 2) > np.sum(d2[others] * uni.parameters.s[others] ** 2)
         pts = f.landmarks[scheme.point_indices]
         h = np.array(one.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from candidefit.errors import InputError
+from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.rotations import rotation_from_euler
@@ -132,12 +133,13 @@ def test_guard_accepts_a_good_fit_and_rejects_each_failure(annotated_face):
     r = annotated_face.result
     exploded = replace(r, mesh=replace(r.mesh, v_hat=r.mesh.v_hat * 20.0))  # the mesh leaves the face box
     assert guard.rejection(replace(annotated_face, result=exploded)) == "mesh outside the face box"
-    worse = replace(r, diagnostics=replace(r.diagnostics, reprojection_rmse_px=r.reprojection_rmse_px * 3.0))
+    g = r.diagnostics
+    worse = replace(r, diagnostics=replace(g, reprojection_rmse_px=g.reprojection_rmse_px * 3.0))
     assert guard.rejection(replace(annotated_face, result=worse)) == "fit error"
     # the model points (and the head pose's rigid points) three times as large: the pose camera three
     # times as far (scale / 3)
-    far = replace(r, mesh=replace(r.mesh, model_points=r.mesh.model_points * 3.0,
-                                  rigid_points=r.mesh.rigid_points * 3.0))
+    far = with_head_pose(replace(r, pose=None, mesh=replace(r.mesh, model_points=r.mesh.model_points * 3.0,
+                                                            rigid_points=r.mesh.rigid_points * 3.0)))
     assert guard.rejection(replace(annotated_face, result=far)) == "camera scale"
     nan = replace(r, mesh=replace(r.mesh, v_hat=np.full_like(r.mesh.v_hat, np.nan)))
     assert guard.rejection(replace(annotated_face, result=nan)) == "not finite"
@@ -449,7 +451,8 @@ def test_redetection_rule_lost_face_box_leaving_and_schedule(annotated_face):
     assert policy.tracking_box(1, image[:, : x1 - 5]) == (None, "box leaving the frame")
     assert policy.lost(annotated_face, None) is None
     r = annotated_face.result
-    worse = replace(r, diagnostics=replace(r.diagnostics, reprojection_rmse_px=r.reprojection_rmse_px * 3.0))
+    g = r.diagnostics
+    worse = replace(r, diagnostics=replace(g, reprojection_rmse_px=g.reprojection_rmse_px * 3.0))
     assert policy.lost(replace(annotated_face, result=worse), None) == "fit error"
     assert policy.lost(annotated_face, "camera scale") == "warm start rejected"
     assert policy.lost(None, None) == "no face"

@@ -398,7 +398,7 @@ def _record_from_result(base: dict, res, face=None, model=None, scheme=None, lan
                      shape_subsets=len(res.parameters.shape_subsets),
                      animation_subsets=len(res.parameters.animation_subsets),
                      time_ms=1000.0 * elapsed, iterations=int(res.diagnostics.iterations),
-                     converged=bool(res.converged), **extra)
+                     converged=bool(g.converged), **extra)
 
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
