@@ -1,27 +1,19 @@
-"""Similarity alignment of point sets (Umeyama 1991).
-"""
+"""Similarity alignment of point sets (Umeyama 1991)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = [
-    "similarity_align",
-]
+__all__ = ["similarity_align"]
+
 
 def similarity_align(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``X`` mapped onto ``Y`` by the least-squares similarity ``s·R·x + t`` (Umeyama 1991,
-    Eqs. 40-42), rotations only (no reflection).
+    """``X`` (n, 3) mapped onto the corresponding ``Y`` (n, 3) by the least-squares similarity
+    ``s·R·x + t`` (Umeyama 1991, Eqs. 40-42; rotations only, no reflection).
 
-    Parameters
-    ----------
-    X, Y : ndarray (n, 3)
-        Corresponding points.
-
-    Returns
-    -------
-    ndarray (n, 3)
-        ``s·X·Rᵀ + t``.
+    >>> X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    >>> np.allclose(similarity_align(X, 2.0 * X + 1.0), 2.0 * X + 1.0)
+    True
     """
     mx, my = X.mean(axis=0), Y.mean(axis=0)
     Xc, Yc = X - mx, Y - my

@@ -1,19 +1,11 @@
 """One damped Gauss–Newton (Levenberg–Marquardt) loop, its stopping rules as parameters.
 
-:func:`damped_step` is one Levenberg–Marquardt step of a linearised least-squares problem
-(the damping ``μ`` grown tenfold until a trial step lowers the cost); :func:`refine_camera`
-repeats it to refine a camera alone for fixed model points (the landmark term of Eq. 10). Its
-callers differ only in the :class:`StoppingRule` and the linear solve:
-
-- the alternation's camera step of the weak-perspective and pinhole cameras
-  (:func:`candidefit.fit.camera_step.camera_step`,
-  :data:`CAMERA_STEP`: 5 damped solves in all, LU);
-- the A/A6 camera (:func:`candidefit.fit.procedures.best_weak_perspective`, to a 1e-6 relative
-  decrease, the compiled Cholesky of the fit's block solver);
-- ``estimate_weak_perspective(refine=True)`` (:data:`CONVERGED`, to the rounding level, weighted);
-
-and the fit's own solver (:class:`candidefit.fit.solver._Solver`) takes :func:`damped_step`
-for its block Gauss–Seidel steps.
+:func:`damped_step` is one step (the damping ``μ`` grown tenfold until a trial lowers the cost;
+the fit's solver takes it for its block Gauss–Seidel steps); :func:`refine_camera` repeats it to
+refine a camera for fixed model points, its callers differing only in the :class:`StoppingRule`
+and the linear solve: the alternation's camera step (:data:`CAMERA_STEP`), the A/A6 camera
+(:func:`candidefit.fit.procedures.best_weak_perspective`) and ``estimate_weak_perspective(refine=True)``
+(:data:`CONVERGED`).
 """
 
 from __future__ import annotations

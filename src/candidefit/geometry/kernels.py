@@ -1,13 +1,10 @@
-"""Compiled kernels (numba) of the projective camera: projection, its Jacobians and the
-normalised DLT's system (its SVD is NumPy's, LAPACK's own compiled routine).
+"""Compiled kernels (numba) of the projective camera: projection, its Jacobians, the normalised
+DLT's system and null vector, and the package's one Cholesky factorisation.
 
-These are the only implementation of :meth:`ProjectiveCamera.project
-<candidefit.geometry.cameras.ProjectiveCamera.project>`, :meth:`~candidefit.geometry.cameras.ProjectiveCamera.linearize`
-and :func:`candidefit.geometry.estimation.estimate_projective_dlt`; the methods there check the
-input and call them. Every kernel is compiled at its first call and cached on disk
-(``cache=True``: next to this file, or in numba's per-user cache directory when the package
-directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it
-instead of compiling. tests/test_kernels.py checks each against its plain formula.
+They are the only implementation of ``ProjectiveCamera.project`` / ``linearize`` and of
+:func:`candidefit.geometry.estimation.estimate_projective_dlt`, whose callers check the input.
+Each kernel is compiled at its first call and cached on disk (``cache=True``; ``NUMBA_CACHE_DIR``
+overrides where); tests/test_kernels.py checks each against its plain formula.
 """
 
 from __future__ import annotations
@@ -157,15 +154,10 @@ def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_ke
 @njit(cache=True, nogil=True, error_model="numpy")
 def cholesky_factor(H, c, mu, shift, L):  # pragma: no cover - compiled (tests/test_kernels.py)
     """Cholesky ``A = LLᵀ`` of the damped, shifted block ``A = H[c, c] + diag(μ·H_cc + shift)``
-    (read from H, not copied) into the lower triangle of ``L`` (at least (m, m), m = c.size; only
-    that triangle is written and read); False when A is not (numerically) positive definite.
-
-    The one Cholesky of the package: the fit's block Gauss–Seidel step
-    (:func:`candidefit.fit.kernels.block_gauss_seidel`, ``μ`` the damping, ``shift`` its floor)
-    and the DLT's inverse iteration here (``c`` all columns, ``μ = 0``) call it from compiled
-    code. Each sum runs over increasing ``k``; four rows at a time (four independent sums).
-    numba's disk cache does not notice an edit of this function in the kernels of other files
-    that call it: after one, clear their cache (``__pycache__/*.nbi``).
+    (read from H) into the lower triangle of ``L`` (at least (m, m), m = c.size); False when A is
+    not positive definite. The package's one Cholesky (the fit's block Gauss–Seidel step and the
+    DLT's inverse iteration). After editing it, clear the cache of the kernels of other files
+    that call it (``__pycache__/*.nbi``): numba's disk cache does not notice.
     """
     m = c.size
     for j in range(m):

@@ -1,29 +1,13 @@
 """glTF 2.0 binary (``.glb``) export of a fitted face with the animation units as morph targets.
 
-The file holds one node with one mesh:
-
-* **base mesh**: the subject's neutral face ``v̄ + S·s`` (Eq. 1 without the actions), model units,
-  every vertex in model order (CANDIDE-3: 113 vertices, 184 triangles; 9 vertices no triangle uses
-  are kept so that vertex ``i`` is the model's vertex ``i``), its unit vertex normals (``NORMAL``)
-  and the triangles wound counter-clockwise seen from outside
-  (:func:`candidefit.io.mesh.outward_triangles`), with one double-sided material
-  (:data:`candidefit.io.mesh.MATERIAL_COLOR`);
-* **morph targets**: one per animation unit (65), target ``k`` the unit's displacement field
-  (column ``k`` of ``A``, model units), so ``base + Σ_k a_k · target_k = v̂`` (Eq. 1); named by the
-  unit's short id (``AUV11``, ``FAP3``) in ``mesh.extras.targetNames`` (the names Blender and
-  three.js read), the long names in ``mesh.extras.unitNames``;
-* **default weights**: the fitted animation parameters ``a``;
-* **node transform**: the head pose, ``world = F (R X + t)`` with the pose camera's ``R``, ``t``
-  (model to OpenCV camera, :attr:`candidefit.fit.result.FitResult.pose`) and
-  ``F = diag(1, -1, -1)`` (:data:`~candidefit.geometry.rotations.R_FRONTAL`): the glTF world is
-  the camera's frame with glTF's axes (x right, y up, z toward the viewer; the camera at the
-  origin looking down −z), and a frontal face has the identity rotation;
-* for a track, **one animation** with one keyframe per frame (``LINEAR``), timed by the video's
-  time stamps (seconds): the morph weights and the node's rotation and translation.
-
-``asset.extras.candidefit`` records the model fingerprint, the shape parameters and unit names.
+One node with one mesh: the base ``v̄ + S·s`` (every vertex in model order, unit normals, the
+triangles wound outwards, one double-sided material), one morph target per animation unit
+(column ``k`` of ``A``, named by its short id in ``mesh.extras.targetNames``) so that
+``base + Σ a_k target_k = v̂`` (Eq. 1), the default weights ``a``, the head pose as the node
+transform ``world = F (R X + t)`` (``F = diag(1, -1, -1)``: glTF's axes, a frontal face the
+identity), and for a track one animation with one keyframe per frame (docs/formats.md, "glTF").
 Only this module imports pygltflib (``pip install 'candidefit[gltf]'``); :func:`read_glb` reads
-the files back (the tests' round trip).
+the files back.
 """
 
 from __future__ import annotations

@@ -1,15 +1,9 @@
 """Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files (a fit's
 mesh: :meth:`candidefit.fit.result.FitResult.export`).
 
-Meshes are built with ``process=False``, so the vertex order of the model is kept and the
-vertices no triangle uses (9 of CANDIDE-3's 113) are kept too: vertex ``i`` of a written file is
-vertex ``i`` of the model. Every mesh carries unit vertex normals (trimesh's, from the triangles'
-winding; a vertex no triangle uses gets the normal of the nearest used vertex: CANDIDE-3's unused
-vertices duplicate used ones) and, when given, texture coordinates ``uv`` (then without vertex
-colours: trimesh holds one or the other) with a double-sided material. CANDIDE-3's own triangles
-are wound either way (80% clockwise seen from outside): :func:`outward_triangles` winds them
-counter-clockwise seen from outside, the OBJ/glTF rule, so that the normals point out of the face.
-What each format keeps when read back with :func:`read_mesh`:
+Vertex ``i`` of a written file is vertex ``i`` of the model (unused ones kept), with unit normals
+and texture coordinates or colours (docs/formats.md, "Meshes"). What each format keeps when read
+back with :func:`read_mesh`:
 
 ========  ======================================================================================
 ``.obj``  all vertices in order, faces, vertex colours or texture coordinates (``vt``), normals

@@ -17,12 +17,7 @@ import numpy as np
 
 from candidefit.model.candide import CandideModel
 
-__all__ = [
-    "EYE_LINE_Y",
-    "MOUTH_HALF_WIDTH",
-    "MOUTH_LINE_Y",
-    "jaw_outline_edges",
-]
+__all__ = ["EYE_LINE_Y", "MOUTH_HALF_WIDTH", "MOUTH_LINE_Y", "jaw_outline_edges"]
 
 #: Outline edges lie below this height (both vertices): below the eyes.
 EYE_LINE_Y = 0.35
@@ -36,21 +31,9 @@ _Y_TOL = 1e-6
 
 
 def jaw_outline_edges(model: CandideModel) -> np.ndarray:
-    """Edges on which a jaw-line landmark may slide (the candidate silhouette of the lower face).
-
-    An edge (of the neutral mesh ``v̄``) is kept when both its vertices lie below ``EYE_LINE_Y``
-    and it is either a boundary edge (used by one triangle) not on the lips' contact line
-    ``y = MOUTH_LINE_Y``, or has a vertex beyond ``|x| = MOUTH_HALF_WIDTH``.
-
-    Parameters
-    ----------
-    model : CandideModel
-
-    Returns
-    -------
-    ndarray of int (E, 2)
-        The edges as sorted vertex pairs, in lexicographic order.
-    """
+    """Edges (E, 2; sorted vertex pairs, in lexicographic order) on which a jaw-line landmark may
+    slide: both vertices of the neutral mesh below ``EYE_LINE_Y``, and a boundary edge not on the
+    lips' contact line ``y = MOUTH_LINE_Y``, or a vertex beyond ``|x| = MOUTH_HALF_WIDTH``."""
     T = model.triangles
     E = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
     u, counts = np.unique(E, axis=0, return_counts=True)

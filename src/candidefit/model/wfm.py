@@ -210,22 +210,24 @@ def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
     return values
 
 
+def _items(lines: _Lines, what: str, item: str):
+    """``(index, line number, text)`` of each item of a counted list (``what``: the count's name)."""
+    n, _ = _count(lines, what)
+    for j in range(n):
+        ln, r, _c = lines.next_data(f"{item} {j + 1} of {n}")
+        yield j, ln, r
+
+
 def _read_vertices(lines: _Lines) -> np.ndarray:
     """The vertex list ``v̄`` (N x 3) after its ``# VERTEX LIST:`` header."""
-    n, _ = _count(lines, "vertices")
-    rows = []
-    for j in range(n):
-        ln, r, _c = lines.next_data(f"vertex {j + 1} of {n}")
-        rows.append(_floats(lines, ln, r, 3, f"vertex {j}"))
+    rows = [_floats(lines, ln, r, 3, f"vertex {j}") for j, ln, r in _items(lines, "vertices", "vertex")]
     return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
 def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
     """The face list (T x 3 vertex indices, each below ``n_v``) after its header."""
-    n, _ = _count(lines, "triangles")
     rows = []
-    for j in range(n):
-        ln, r, _c = lines.next_data(f"triangle {j + 1} of {n}")
+    for j, ln, r in _items(lines, "triangles", "triangle"):
         parts = r.split()
         if len(parts) != 3:
             raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
@@ -239,12 +241,7 @@ def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
 
 def _read_texture(lines: _Lines) -> tuple[str, ...]:
     """The raw lines of the texture section (kept for writing the file back)."""
-    n, _ = _count(lines, "texture items")
-    tex = []
-    for j in range(n):
-        _ln, r, _c = lines.next_data(f"texture item {j + 1} of {n}")
-        tex.append(r)
-    return tuple(tex)
+    return tuple(r for _j, _ln, r in _items(lines, "texture items", "texture item"))
 
 
 def _read_global_motion(lines: _Lines) -> np.ndarray:

@@ -174,8 +174,8 @@ def decompose_projective(P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ``P`` is not a finite 3 x 4 array, or its left 3 x 3 block is singular (an affine camera).
 
     >>> K, R, t = decompose_projective([[800.0, 0, 320, 0], [0, 800.0, 240, 0], [0, 0, 1, 5]])
-    >>> K[0, 0], R.trace(), t.tolist()
-    (800.0, 3.0, [0.0, 0.0, 5.0])
+    >>> float(K[0, 0]), float(R.trace()), t.tolist()
+    (800.0, 3.0, [-2.0, -1.5, 5.0])
     """
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 4) or not np.all(np.isfinite(P)):
