@@ -314,7 +314,7 @@ def test_fit_takes_the_shape_ridge_and_hinge_weight(shared_dir, tmp_path, capsys
     ridge = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
     assert np.linalg.norm(ridge) < 0.8 * np.linalg.norm(free)
     lib = fit_landmarks(read_landmarks(pts), "ibug68", load_model(), image_size=(817, 1024), **SHAPE_RIDGE_SETTING)
-    np.testing.assert_allclose(ridge, lib.shape, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ridge, lib.parameters.s, rtol=1e-9, atol=1e-12)
     for flag, value in (("--lambda-s", "-1"), ("--hinge-weight", "nan")):
         code, _, err = _run(capsys, [*base, flag, value])
         assert code == 2
@@ -551,7 +551,7 @@ def test_fit_takes_the_shape_ridge_weights(shared_dir, capsys):
         shape = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
         lib = fit_landmarks(read_landmarks(pts), "ibug68", m, image_size=(817, 1024), lambda_s=3000.0,
                             shape_ridge=value)
-        np.testing.assert_allclose(shape, lib.shape, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(shape, lib.parameters.s, rtol=1e-9, atol=1e-12)
     for value in ("steep", "1,2,x", "1,2", ",".join(["1"] * 13 + ["-1"])):
         code, _, err = _run(capsys, [*base, "--shape-ridge", value])
         assert code == 2
