@@ -125,17 +125,10 @@ def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float, float]:
     return R, float(sv.mean()), float(sv[0] / sv[1]) if sv[1] > 0 else math.inf
 
 
-def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray
-                                  ) -> tuple[np.ndarray, float, np.ndarray]:
-    """``(R, scale, t)`` of the closed-form weak-perspective camera of :func:`estimate_weak_perspective`
-    for checked points."""
-    R, s, t, _ = weak_perspective_affine(X, x, w)
-    return R, s, t
-
-
 def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
                             ) -> tuple[np.ndarray, float, np.ndarray, float]:
-    """:func:`_weak_perspective_closed_form` (``w`` None: unweighted) and the anisotropy
+    """``(R, scale, t, anisotropy)`` of the closed-form weak-perspective camera of
+    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted); the anisotropy
     ``σ₁/σ₂`` of the affine camera it rounds to a scaled rotation (1: the points are a rotated,
     scaled copy; 1.2: one image direction needs 20% more scale than the other)."""
     if w is None:
@@ -171,7 +164,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     X, x, w = _correspondences(X, x, weights, 4, what)
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
-    R, s, t = _weak_perspective_closed_form(X, x, w)
+    R, s, t, _ = weak_perspective_affine(X, x, w)
     cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
     if refine:
         cam = refine_camera(cam, X, x, CONVERGED, weights=w).normalized()
@@ -352,7 +345,7 @@ def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | Non
         if dlt_error is not None:  # else the DLT checked the points' spread already
             _check_spread(X, w, "weak-perspective estimate", 3)
             _check_spread(x, w, "weak-perspective estimate", 2)
-        R_weak, s_weak, t_weak = _weak_perspective_closed_form(X, x, w)
+        R_weak, s_weak, t_weak, _ = weak_perspective_affine(X, x, w)
         t_xy = (t_weak - c) / s_weak
         starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
     return starts, dlt_error
