@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 __all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "FOCAL_RANGE", "MAX_YAW_DEG",
            "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO", "MAX_POSE_ANISOTROPY",
            "rms_radius", "centred_points", "numeric_warnings", "fit_checks", "pose_checks", "plausibility_checks",
-           "fold_checks", "unit_checks", "outlier_checks", "focal_bounds"]
+           "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values"]
 
 #: Every warning code, with what it means. A result's ``warnings`` hold only these codes.
 WARNING_CODES: dict[str, str] = {
@@ -153,7 +153,8 @@ def focal_bounds(image_size, landmarks: np.ndarray) -> tuple[float, float]:
     return FOCAL_RANGE[0] * ref, FOCAL_RANGE[1] * ref
 
 
-def _finite_values(camera, *arrays) -> bool:
+def finite_values(camera, *arrays) -> bool:
+    """Whether ``camera``'s matrix and every array are finite (a camera that cannot form its matrix is not)."""
     try:
         P = np.asarray(camera.matrix, dtype=float)
     except Exception:  # noqa: BLE001 - a camera that cannot even form its matrix is not finite
@@ -175,7 +176,7 @@ def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, ima
     out: list[FitWarning] = []
     if numeric:
         out.append(FitWarning("numerical_warning", "; ".join(numeric)))
-    if not (math.isfinite(mse) and _finite_values(camera, X, proj, state.p)):
+    if not (math.isfinite(mse) and finite_values(camera, X, proj, state.p)):
         out.append(FitWarning("non_finite", "the fitted camera, parameters or projected points contain "
                               "NaN or infinite values; the result is not usable"))
         return out, False

@@ -22,7 +22,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.camera_step import FitPose
-from candidefit.fit.checks import WARNING_CODES, FitWarning
+from candidefit.fit.checks import WARNING_CODES, FitWarning, finite_values
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, camera_from_dict
 from candidefit.geometry.rotations import R_FRONTAL
@@ -191,14 +191,9 @@ class FitResult:
     def finite(self) -> bool:
         """Whether every value (camera, parameters, mesh, projected points, errors) is finite; a
         result that is not has a ``non_finite`` warning and must not be used."""
-        try:
-            P = np.asarray(self.camera.matrix, dtype=float)
-        except Exception:  # noqa: BLE001 - a camera that cannot form its matrix is not finite
-            return False
         g = self.diagnostics
-        arrays = (P, self.parameters.s, self.parameters.a, self.mesh.v_hat, self.mesh.projected_landmarks,
-                  [g.mse_px2, g.reprojection_rmse_px])
-        return all(bool(np.all(np.isfinite(np.asarray(a, dtype=float)))) for a in arrays)
+        return finite_values(self.camera, self.parameters.s, self.parameters.a, self.mesh.v_hat,
+                             self.mesh.projected_landmarks, [g.mse_px2, g.reprojection_rmse_px])
 
     # --- meshes -------------------------------------------------------------------------------
     def _mesh_arrays(self, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
