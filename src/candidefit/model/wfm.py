@@ -196,10 +196,8 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
 
 
 def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
-    n, _ = _count(lines, what)
     values = np.zeros(n_units)
-    for _ in range(n):
-        ln, r, _c = lines.next_data(f"an entry of {what}")
+    for _j, ln, r in _items(lines, what, f"{what} entry"):
         parts = r.split()
         if len(parts) != 2:
             raise lines.error(f"expected 'unit value' in {what}, found {r!r}", ln)
