@@ -309,7 +309,7 @@ def test_fit_takes_the_prior_and_refuses_the_research_settings(shared_dir, capsy
     shape = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
     lib = fit_landmarks(read_landmarks(pts), "ibug68", load_model(), image_size=(817, 1024), prior="normals-hinge",
                         lambda_t=4.5)
-    np.testing.assert_allclose(shape, lib.shape, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(shape, lib.parameters.s, rtol=1e-9, atol=1e-12)
     for flag, value in (("--lambda-s", "1500"), ("--hinge-weight", "10"), ("--shape-ridge", "uniform")):
         code, _, err = _run(capsys, [*base, flag, value])
         assert code == 2 and flag in err

@@ -167,9 +167,9 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
                           lambda_t=lam)
         h = np.array(r.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])
-        assert r.mse_px2 < 4.0  # noise floor about 2 px²
+        assert r.diagnostics.mse_px2 < 4.0  # noise floor about 2 px²
         if name in ("normals", "normals-hinge"):
-            assert r.e_flip == 0
+            assert r.diagnostics.e_flip == 0
 
 
 def _fit(f, scheme, model, experiment=None, image_size=None, **options):
@@ -197,13 +197,13 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
         start = effective_lambda(f.landmarks[scheme.point_indices], 30.0)
         lam = cont.diagnostics.lambda_t_effective
         k = np.log(start / lam) / np.log(3.0)
-        assert cont.e_flip == 0 and start * 0.01 / 30.0 < lam <= start * (1.0 + 1e-9)
+        assert cont.diagnostics.e_flip == 0 and start * 0.01 / 30.0 < lam <= start * (1.0 + 1e-9)
         assert abs(k - round(k)) < 1e-6
         steps.add(round(k))
         if lam < start * (1.0 - 1e-9):  # relaxed: the landmarks fit closer
-            assert cont.mse_px2 < fixed.mse_px2
+            assert cont.diagnostics.mse_px2 < fixed.diagnostics.mse_px2
         same = _fit(f.landmarks, scheme, model, {"lambda_floor": 30.0}, **kw)
-        assert same.mse_px2 == fixed.mse_px2
+        assert same.diagnostics.mse_px2 == fixed.diagnostics.mse_px2
         assert same.diagnostics.lambda_t_effective == fixed.diagnostics.lambda_t_effective
     assert len(steps) >= 2  # the continuations stopped after different numbers of steps
 
@@ -232,20 +232,21 @@ def test_shape_ridge_shrinks_the_shape_and_is_part_of_the_cost(model, noisy_face
     for f in faces[:2]:
         kw = dict(image_size=f.image_size, contour="fixed", prior="normals", lambda_t=10.0)
         fits = [_fit(f.landmarks, scheme, model, {"lambda_s": ls}, **kw) for ls in (0.0, 1e3, 1e4, 1e5)]
-        size = [float(np.sum((r.shape * d) ** 2)) for r in fits]
+        size = [float(np.sum((r.parameters.s * d) ** 2)) for r in fits]
         assert size[0] > size[1] > size[2] > size[3] and size[3] < 0.2 * size[0]
-        assert fits[3].mse_px2 > fits[0].mse_px2
+        assert fits[3].diagnostics.mse_px2 > fits[0].diagnostics.mse_px2
         for ls, r in zip((0.0, 1e3, 1e4, 1e5), fits, strict=True):
             h = np.array(r.diagnostics.cost_history)
             assert np.all(np.diff(h) <= 1e-9 * h[:-1])
             pts = f.landmarks[scheme.point_indices]
             lam_s = effective_lambda(pts, ls)
-            want = (r.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
-                    + lam_s * float(np.sum((r.shape * d) ** 2)))
+            want = (r.diagnostics.mse_px2 * len(pts) + effective_lambda(pts, 10.0) * r.diagnostics.prior
+                    + lam_s * float(np.sum((r.parameters.s * d) ** 2)))
             assert h[-1] == pytest.approx(want, rel=1e-9) or min(h) == pytest.approx(want, rel=1e-9)
         plain = _fit(f.landmarks, scheme, model, image_size=f.image_size, method="DLT-S")
         ridged = _fit(f.landmarks, scheme, model, {"lambda_s": 1e5}, image_size=f.image_size, method="DLT-S")
-        assert np.array_equal(plain.shape, ridged.shape) and plain.mse_px2 == ridged.mse_px2
+        assert np.array_equal(plain.parameters.s, ridged.parameters.s)
+        assert plain.diagnostics.mse_px2 == ridged.diagnostics.mse_px2
 
 
 @pytest.mark.parametrize("value", [-1.0, float("nan"), 2e6, "1", True])

@@ -101,8 +101,8 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
         c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
         cpu.append(c)
         wall.append(w)
-        mses.append(r.mse_px2)
-        flips.append(r.e_flip)
+        mses.append(r.diagnostics.mse_px2)
+        flips.append(r.diagnostics.e_flip)
     cpu_med, cpu_p90 = median_p90(cpu)
     wall_med, wall_p90 = median_p90(wall)
     return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
@@ -112,16 +112,15 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
 
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
-    (``FitResult.pose_dict()`` of a fresh copy of the face's fit, whose pose is not computed yet)
-    and of the fit and its pose together."""
-    from dataclasses import replace
+    (:func:`candidefit.fit.camera_step.head_pose` of the face's fit) and of the fit with its pose."""
+    from candidefit.fit.camera_step import head_pose
 
-    fitter.fit(faces[0], image_size=IMAGE_SIZE).pose_dict()  # warm-up
+    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
     pose, both = [], []
     for f in faces:
         res = fitter.fit(f, image_size=IMAGE_SIZE)
-        pose.append(_timed_ms(lambda res=res: replace(res).pose_dict(), repeat)[0])
-        both.append(_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE).pose_dict(), repeat)[0])
+        pose.append(_timed_ms(lambda res=res: head_pose(res), repeat)[0])
+        both.append(_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)[0])
     return {"pose_ms_median": median_p90(pose)[0], "fit_and_pose_ms_median": median_p90(both)[0]}
 
 

@@ -93,7 +93,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     >>> f = np.full((68, 2), np.nan)  # the mean face seen from the front, NaN where no vertex
     >>> f[scheme.point_indices] = 320 + 150 * scheme.pair_points(model.vertices)[:, :2] * [1, -1]
     >>> r = fit_landmarks(f, scheme, model, image_size=(640, 480))
-    >>> r.method, r.e_flip, r.mse_px2 < 1e-6
+    >>> r.method, r.diagnostics.e_flip, r.diagnostics.mse_px2 < 1e-6
     ('DLT-S-lambda', 0, True)
     """
     return Fitter(model, scheme, options, **kwargs).fit(landmarks, image_size=image_size, initial=initial,

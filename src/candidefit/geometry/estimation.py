@@ -13,14 +13,8 @@ import scipy.linalg
 import scipy.optimize
 
 from candidefit.errors import FitError, InputError
-from candidefit.geometry.cameras import (
-    PinholeCamera,
-    WeakPerspectiveCamera,
-    _focal_range,
-    _frozen_array,
-    _positive,
-    decompose_projective,
-)
+from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
+from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
 from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix
@@ -37,11 +31,6 @@ _NULLSPACE_TOL = 1e-10  # relative second-smallest singular value of the DLT mat
 #: the inverse iteration's null vector (within about ε/gap ≈ 1e-12 of the SVD's, and no
 #: degeneracy possible) instead of an SVD (:func:`candidefit.geometry.kernels.dlt_null_vector`).
 _DLT_GAP = 1e-4
-
-
-# --------------------------------------------------------------------------------------------
-# estimation
-# --------------------------------------------------------------------------------------------
 
 
 def _correspondences(X: Any, x: Any, weights: Any, min_points: int, what: str):
@@ -90,37 +79,20 @@ def _check_spread(X: np.ndarray, w: np.ndarray | None, what: str, dims: int) -> 
 
 
 def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
-    """Camera matrix from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
+    """Camera matrix (3, 4) from 3D-2D correspondences by the normalised DLT (H&Z Algorithm 7.1).
 
-    Both point sets are normalised isotropically (centroid at 0, mean distance sqrt(3) resp.
-    sqrt(2)), the homogeneous system ``A p = 0`` (two rows per point) is solved -- its unit null
-    vector: by inverse iteration on ``AᵀA`` where the eigenvalue gap is certified
-    (:func:`candidefit.geometry.kernels.dlt_null_vector`, within about 1e-12 of the SVD's), else by
-    SVD -- and the normalisation is undone. The result is scaled so that ``|P[2, :3]| = 1`` and
-    ``det P[:, :3] > 0``; then ``P[2] @ [X; 1]`` is the depth of ``X`` (positive in front).
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points, N >= 6, not all on one plane.
-    x : array_like, shape (N, 2)
-        Their pixel positions.
-    weights : array_like, shape (N,), optional
-        Non-negative weights multiplying each point's squared algebraic residual (0 drops it).
-    validate : bool
-        Check shapes, finiteness and degeneracy first (default). An iterative caller that has
-        validated the same point configuration once may pass False to skip the checks.
-
-    Returns
-    -------
-    ndarray, shape (3, 4)
+    Both point sets are normalised isotropically, the unit null vector of ``A p = 0`` is found by
+    inverse iteration on ``AᵀA`` where the eigenvalue gap is certified
+    (:func:`candidefit.geometry.kernels.dlt_null_vector`), else by SVD, and the normalisation is
+    undone; ``|P[2, :3]| = 1`` and ``det P[:, :3] > 0``, so ``P[2] @ [X; 1]`` is the depth of ``X``.
+    ``weights`` multiply each point's squared algebraic residual (0 drops it); ``validate=False``
+    skips the checks (an iterative caller that checked the configuration once).
 
     Raises
     ------
     InputError
-        Fewer than 6 points, NaN/inf, mismatched shapes, 3D points collinear or coplanar,
-        image points collinear, or a solution that is not unique (second-smallest singular
-        value of the DLT matrix below 1e-10 relative).
+        Fewer than 6 points, NaN/inf, mismatched shapes, 3D points collinear or coplanar, image
+        points collinear, or no unique solution (second-smallest singular value below 1e-10 relative).
     """
     what = "projective DLT"
     if validate:
@@ -153,25 +125,10 @@ def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float, float]:
     return R, float(sv.mean()), float(sv[0] / sv[1]) if sv[1] > 0 else math.inf
 
 
-def _weak_perspective_closed_form(X: np.ndarray, x: np.ndarray, w: np.ndarray
-                                  ) -> tuple[np.ndarray, float, np.ndarray]:
-    """The closed-form weak-perspective camera of :func:`estimate_weak_perspective` (H&Z Algorithm
-    7.2 and the nearest scaled rotation) for checked points.
-
-    Returns
-    -------
-    R : ndarray (3, 3)
-    scale : float
-    t : ndarray (2,)
-        Pixels.
-    """
-    R, s, t, _ = weak_perspective_affine(X, x, w)
-    return R, s, t
-
-
 def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
                             ) -> tuple[np.ndarray, float, np.ndarray, float]:
-    """:func:`_weak_perspective_closed_form` (``w`` None: unweighted) and the anisotropy
+    """``(R, scale, t, anisotropy)`` of the closed-form weak-perspective camera of
+    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted); the anisotropy
     ``σ₁/σ₂`` of the affine camera it rounds to a scaled rotation (1: the points are a rotated,
     scaled copy; 1.2: one image direction needs 20% more scale than the other)."""
     if w is None:
@@ -188,39 +145,26 @@ def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
 
 def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
                               refine: bool = False) -> WeakPerspectiveCamera:
-    """Closed-form weak-perspective camera, e.g. as an initialisation.
-
-    Solves the (weighted) affine least squares ``x ≈ A X + b`` (H&Z Algorithm 7.2, Gold
-    Standard for affine cameras, with centred points), then replaces ``A`` by the nearest
-    scaled rotation ``s R[:2]`` (SVD ``A = U Σ V^T`` -> ``R[:2] = U V^T``, ``s = mean(Σ)``,
-    ``R[2] = R[0] x R[1]``) and sets ``t = x̄ - s R[:2] X̄``.
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points, N >= 4, not coplanar.
-    x : array_like, shape (N, 2)
-    weights : array_like, shape (N,), optional
-        Non-negative weights of the squared residuals.
-    refine : bool
-        If true, polish the closed-form result by nonlinear least squares of the (weighted)
-        reprojection error: damped Gauss–Newton to convergence
-        (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
-
-    Returns
-    -------
-    WeakPerspectiveCamera
+    """Closed-form weak-perspective camera: the (weighted) affine least squares ``x ≈ A X + b``
+    (H&Z Algorithm 7.2), ``A`` replaced by the nearest scaled rotation ``s R[:2]`` (``R[:2] = U Vᵀ``,
+    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``; ``refine`` polishes it by damped Gauss–Newton to
+    convergence (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
 
     Raises
     ------
     InputError
-        Too few points, NaN/inf, coplanar 3D points or collinear image points.
+        Fewer than 4 points, NaN/inf, coplanar 3D points or collinear image points.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
+    >>> cam = estimate_weak_perspective(X, 100.0 * X[:, :2] + [320.0, 240.0])
+    >>> round(cam.scale, 9), cam.t.round(9).tolist()
+    (100.0, [320.0, 240.0])
     """
     what = "weak-perspective estimate"
     X, x, w = _correspondences(X, x, weights, 4, what)
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
-    R, s, t = _weak_perspective_closed_form(X, x, w)
+    R, s, t, _ = weak_perspective_affine(X, x, w)
     cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
     if refine:
         cam = refine_camera(cam, X, x, CONVERGED, weights=w).normalized()
@@ -380,48 +324,46 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
     return cam, s.cost
 
 
+def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | None, c: np.ndarray,
+                    focal_range: tuple[float, float] | None) -> tuple[list, InputError | None]:
+    """The starts ``(R, t, f)`` of :func:`estimate_pinhole`: the DLT decomposed (when its focal
+    length is positive) and the weak-perspective camera lifted to depth ``f / s`` (``f`` the known
+    focal length, the DLT's, or the middle of ``focal_range``); and the DLT's error, if any."""
+    starts: list[tuple[np.ndarray, np.ndarray, float]] = []
+    dlt_error: InputError | None = None
+    try:
+        K, R, t = decompose_projective(estimate_projective_dlt(X, x, w))
+        f_dlt = (K[0, 0] + K[1, 1]) / 2 if f0 is None else f0
+        if f_dlt > 0:
+            starts.append((R, t, f_dlt))
+    except InputError as e:
+        dlt_error = e
+    f_weak = f0 if f0 is not None else starts[0][2] if starts else None
+    if f_weak is None and focal_range is not None:  # e.g. an exactly orthographic view
+        f_weak = math.sqrt(focal_range[0] * focal_range[1])
+    if f_weak is not None:
+        if dlt_error is not None:  # else the DLT checked the points' spread already
+            _check_spread(X, w, "weak-perspective estimate", 3)
+            _check_spread(x, w, "weak-perspective estimate", 2)
+        R_weak, s_weak, t_weak, _ = weak_perspective_affine(X, x, w)
+        t_xy = (t_weak - c) / s_weak
+        starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
+    return starts, dlt_error
+
+
 def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point: Any, *,
                      weights: Any = None, initial: PinholeCamera | None = None,
                      loss: str = "linear", f_scale: float = 1.0,
                      focal_range: tuple[float, float] | None = None) -> PinholeCamera:
-    """Pinhole pose (and optionally focal length) minimising the reprojection error.
+    """Pinhole pose (and the focal length when ``focal_length`` is None, within ``focal_range``)
+    minimising ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of
+    :func:`scipy.optimize.least_squares`, ``f_scale`` in pixels).
 
-    Minimises ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of it) over
-    ``[rvec, t]`` (+ ``f`` when ``focal_length`` is None) with the analytic Jacobian. Starts are
-    (a) the normalised DLT decomposed into ``R`` and camera centre
-    (:func:`estimate_projective_dlt`), (b) the closed-form weak-perspective camera lifted to
-    depth ``f / s``, and (c) ``initial`` if given. For the squared error, the starts are ranked
-    by their cost and refined by Levenberg-Marquardt in that order (:func:`_refine_pinhole`);
-    the first that converges with all points in front wins. A robust ``loss``, or a degenerate
-    configuration where no start converges in front (e.g. one running away towards an orthographic
-    limit), refines every start by :func:`scipy.optimize.least_squares` (bounded trust region);
-    the lowest cost with all points in front wins.
-
-    Parameters
-    ----------
-    X : array_like, shape (N, 3)
-        3D points (N >= 4; N >= 6 when the focal length is estimated).
-    x : array_like, shape (N, 2)
-        Pixel positions.
-    focal_length : float or None
-        Known focal length in pixels, or None to estimate it.
-    principal_point : array_like, shape (2,)
-        Known principal point in pixels (e.g. ``((w-1)/2, (h-1)/2)``).
-    weights : array_like, shape (N,), optional
-        Non-negative weights of the squared residuals.
-    initial : PinholeCamera, optional
-        An extra starting point.
-    loss, f_scale
-        ``"linear"`` (squared error), or a robust loss passed to
-        :func:`scipy.optimize.least_squares` (e.g. ``"huber"``, with ``f_scale`` in pixels).
-    focal_range : (float, float), optional
-        Bounds (pixels) of an estimated focal length: a nearly orthographic view leaves it
-        undetermined and it would run towards infinity. Ignored for a known focal length.
-
-    Returns
-    -------
-    PinholeCamera
-        With ``estimate_focal`` and ``focal_range`` set when the focal length was estimated.
+    Starts: the normalised DLT decomposed, the closed-form weak-perspective camera lifted to
+    depth ``f / s``, and ``initial``. For the squared error they are refined by
+    Levenberg-Marquardt (:func:`_refine_pinhole`) in the order of their cost, the first that
+    converges with all points in front wins; else (a robust loss, or no start converging in
+    front) every start is refined by a bounded trust region and the lowest cost in front wins.
 
     Raises
     ------
@@ -429,62 +371,35 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         Bad points or options (see :func:`estimate_projective_dlt`).
     FitError
         If no start converges to a pose with all points in front of the camera.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1.0]])
+    >>> cam = PinholeCamera([0.1, 0.2, 0.0], [0.0, 0.0, 8.0], 500.0, [320.0, 240.0])
+    >>> est = estimate_pinhole(X, cam.project(X), 500.0, [320.0, 240.0])
+    >>> np.allclose(est.t, cam.t)
+    True
     """
     what = "pinhole pose estimate"
     estimate_focal = focal_length is None
-    # the bounds of an estimated focal length; a known one has none
-    focal_range = _focal_range(focal_range) if estimate_focal else None
+    focal_range = _focal_range(focal_range) if estimate_focal else None  # a known focal length has none
     X, x, w = _correspondences(X, x, weights, 6 if estimate_focal else 4, what)
     if principal_point is None:
         raise InputError(f"{what}: principal_point is required (e.g. the image centre)")
     c = _frozen_array(principal_point, (2,), "principal_point")
     f0 = None if estimate_focal else _positive(focal_length, "focal_length")
-
-    starts: list[tuple[np.ndarray, np.ndarray, float]] = []  # (R, t, f)
-    dlt_error: InputError | None = None
-    try:
-        K, R, t = decompose_projective(estimate_projective_dlt(X, x, w))
-        if f0 is None:
-            f_dlt = (K[0, 0] + K[1, 1]) / 2
-            f_start = f_dlt if f_dlt > 0 else None
-        else:
-            f_start = f0
-        if f_start is not None:
-            C = -R.T @ t
-            starts.append((R, -R @ C, f_start))
-    except InputError as e:
-        dlt_error = e
-    if f0 is None and not starts and focal_range is not None:
-        # no finite DLT camera (e.g. an exactly orthographic view): start the focal length
-        # inside its range, from the weak-perspective pose
-        f0_range = math.sqrt(focal_range[0] * focal_range[1])
-    else:
-        f0_range = None
-    # the focal length of the weak-perspective start: the known one, the DLT's, or the range's
-    f_weak = f0 if f0 is not None else (starts[0][2] if starts else f0_range)
-    if f_weak is not None:
-        if dlt_error is not None:  # else the DLT checked the points' spread already
-            _check_spread(X, w, "weak-perspective estimate", 3)
-            _check_spread(x, w, "weak-perspective estimate", 2)
-        R_weak, s_weak, t_weak = _weak_perspective_closed_form(X, x, w)
-        t_xy = (t_weak - c) / s_weak
-        starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
+    starts, dlt_error = _pinhole_starts(X, x, w, f0, c, focal_range)
     if initial is not None:
         starts.append((initial.R, np.asarray(initial.t, dtype=float), initial.focal_length))
     if not starts:
         raise dlt_error or InputError(f"{what}: no usable starting point")
-
-    if loss == "linear":
-        # the starts by their cost; the first whose refinement has all points in front wins
+    if loss == "linear":  # the starts by their cost; the first whose refinement has all points in front wins
         sw = np.sqrt(w)[:, None]
         states = [_PinholePose(R0, t0, _focal_in_range(focal_range, f), X, x, sw, c) for R0, t0, f in starts]
         for i in np.argsort([s0.cost for s0 in states], kind="stable"):
             cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):
                 return cam
-        # none converged in front (a degenerate configuration): the bounded trust region below
-    best, best_cost = None, math.inf
-    for R0, t0, f in starts:  # every start is refined, the lowest cost in front wins
+    best, best_cost = None, math.inf  # a degenerate configuration, or a robust loss: every start refined
+    for R0, t0, f in starts:
         start = PinholeCamera(axis_angle_from_matrix(R0), t0, f, c, estimate_focal, focal_range)
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):

@@ -1,13 +1,10 @@
-"""Compiled kernels (numba) of the projective camera: projection, its Jacobians and the
-normalised DLT's system (its SVD is NumPy's, LAPACK's own compiled routine).
+"""Compiled kernels (numba) of the projective camera: projection, its Jacobians, the normalised
+DLT's system and null vector, and the package's one Cholesky factorisation.
 
-These are the only implementation of :meth:`ProjectiveCamera.project
-<candidefit.geometry.cameras.ProjectiveCamera.project>`, :meth:`~candidefit.geometry.cameras.ProjectiveCamera.linearize`
-and :func:`candidefit.geometry.estimation.estimate_projective_dlt`; the methods there check the
-input and call them. Every kernel is compiled at its first call and cached on disk
-(``cache=True``: next to this file, or in numba's per-user cache directory when the package
-directory is not writable; ``NUMBA_CACHE_DIR`` overrides both), so a new process loads it
-instead of compiling. tests/test_kernels.py checks each against its plain formula.
+They are the only implementation of ``ProjectiveCamera.project`` / ``linearize`` and of
+:func:`candidefit.geometry.estimation.estimate_projective_dlt`, whose callers check the input.
+Each kernel is compiled at its first call and cached on disk (``cache=True``; ``NUMBA_CACHE_DIR``
+overrides where); tests/test_kernels.py checks each against its plain formula.
 """
 
 from __future__ import annotations
@@ -36,22 +33,10 @@ def _interruption_in(exc: BaseException) -> KeyboardInterrupt | None:
 
 
 def interruptible(kernel):
-    """``kernel`` (a compiled function) behind a call that lets an interruption through as itself.
-
-    A SIGINT/SIGTERM whose Python handler raises (:func:`candidefit.util.signals.signals_raise`)
-    while numba converts a kernel's arguments or results reaches the caller as a ``SystemError``
-    ("returned a result with an exception set") caused by the :class:`KeyboardInterrupt`; this
-    re-raises the interruption instead, so that the commands report it as one.
-
-    Parameters
-    ----------
-    kernel : numba dispatcher
-
-    Returns
-    -------
-    callable
-        With the kernel's arguments and results; ``.kernel`` is the dispatcher.
-    """
+    """``kernel`` (a numba dispatcher, kept as ``.kernel``) behind a call that lets an interruption
+    through as itself: a SIGINT/SIGTERM whose handler raises while numba converts arguments or
+    results reaches the caller as a ``SystemError`` caused by the :class:`KeyboardInterrupt`;
+    this re-raises the interruption instead."""
     @functools.wraps(kernel.py_func)
     def call(*args):
         try:
@@ -83,21 +68,9 @@ def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Projections (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
-    (``M = P[:, :3]``) and ``∂x/∂vec(P)`` (row-major: ``[X̃/w, 0, −x X̃/w]`` and
-    ``[0, X̃/w, −y X̃/w]``, ``X̃ = [X; 1]``).
-
-    Parameters
-    ----------
-    P : ndarray (3, 4)
-    X : ndarray (N, 3)
-
-    Returns
-    -------
-    x : ndarray (N, 2)
-    J_points : ndarray (N, 2, 3)
-    J_params : ndarray (N, 2, 12)
-    """
+    """Projections x (N, 2) (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
+    (N, 2, 3; ``M = P[:, :3]``) and ``∂x/∂vec(P)`` (N, 2, 12; row-major: ``[X̃/w, 0, −x X̃/w]``
+    and ``[0, X̃/w, −y X̃/w]``, ``X̃ = [X; 1]``)."""
     n = X.shape[0]
     x = np.empty((n, 2))
     Jx = np.empty((n, 2, 3))
@@ -152,27 +125,9 @@ def _normaliser(Y, w):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The homogeneous system ``A p = 0`` of the normalised DLT (H&Z Algorithm 7.1): both point
-    sets normalised isotropically (U, T), two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]`` and
-    ``[0, X̃ᵀ, −v X̃ᵀ]`` of the normalised points), each weighted by ``√w`` when ``weighted``.
-
-    Parameters
-    ----------
-    X : ndarray (N, 3)
-    x : ndarray (N, 2)
-    w : ndarray (N,)
-        Non-negative weights of the squared algebraic residuals.
-    weighted : bool
-        Whether to apply ``w`` to the rows (False: all ones, the rows as they are).
-
-    Returns
-    -------
-    A : ndarray (2N, 12)
-    U : ndarray (4, 4)
-        The normalisation of X.
-    T : ndarray (3, 3)
-        The normalisation of x.
-    """
+    """``(A, U, T)``: the homogeneous system ``A p = 0`` (2N, 12) of the normalised DLT (H&Z
+    Algorithm 7.1) of X (N, 3) and x (N, 2), both normalised isotropically (U (4, 4), T (3, 3)),
+    two rows per point (``[X̃ᵀ, 0, −u X̃ᵀ]``, ``[0, X̃ᵀ, −v X̃ᵀ]``), weighted by ``√w`` when ``weighted``."""
     n = X.shape[0]
     U = _normaliser(X, w)
     T = _normaliser(x, w)
@@ -199,15 +154,10 @@ def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_ke
 @njit(cache=True, nogil=True, error_model="numpy")
 def cholesky_factor(H, c, mu, shift, L):  # pragma: no cover - compiled (tests/test_kernels.py)
     """Cholesky ``A = LLᵀ`` of the damped, shifted block ``A = H[c, c] + diag(μ·H_cc + shift)``
-    (read from H, not copied) into the lower triangle of ``L`` (at least (m, m), m = c.size; only
-    that triangle is written and read); False when A is not (numerically) positive definite.
-
-    The one Cholesky of the package: the fit's block Gauss–Seidel step
-    (:func:`candidefit.fit.kernels.block_gauss_seidel`, ``μ`` the damping, ``shift`` its floor)
-    and the DLT's inverse iteration here (``c`` all columns, ``μ = 0``) call it from compiled
-    code. Each sum runs over increasing ``k``; four rows at a time (four independent sums).
-    numba's disk cache does not notice an edit of this function in the kernels of other files
-    that call it: after one, clear their cache (``__pycache__/*.nbi``).
+    (read from H) into the lower triangle of ``L`` (at least (m, m), m = c.size); False when A is
+    not positive definite. The package's one Cholesky (the fit's block Gauss–Seidel step and the
+    DLT's inverse iteration). After editing it, clear the cache of the kernels of other files
+    that call it (``__pycache__/*.nbi``): numba's disk cache does not notice.
     """
     m = c.size
     for j in range(m):
@@ -260,28 +210,8 @@ _MAX_INVERSE_ITERATIONS = 100
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
-    """The unit vector ``p`` minimising ``‖A p‖`` (the DLT's solution, H&Z Algorithm 7.1: the
-    right singular vector of A's smallest singular value) by inverse iteration on ``M = AᵀA``,
-    with a certificate of its accuracy.
-
-    The certificate is that the second-smallest eigenvalue of M is at least ``gap·tr(M)``
-    (Courant–Fischer: ``M + tr(M)·p pᵀ − gap·tr(M)·I`` has a Cholesky factor). Then the vector
-    is within about ``ε/gap`` of the SVD's, and A's second-smallest singular value is at least
-    ``√gap`` of its largest (no rank test can fail). Without it the caller uses the SVD.
-
-    Parameters
-    ----------
-    A : ndarray (R, 12)
-        The DLT system (:func:`dlt_system`).
-    gap : float
-        The relative eigenvalue gap to certify, in (0, 1).
-
-    Returns
-    -------
-    p : ndarray (12,)
-    certified : bool
-    """
+def _normal_matrix(A):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """``M = AᵀA`` (symmetric, skipping A's zeros) and its trace."""
     n, m = A.shape
     M = np.zeros((m, m))
     for i in range(n):
@@ -295,14 +225,14 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
         tr += M[a, a]
         for b in range(a):
             M[a, b] = M[b, a]
-    p = np.full(m, 1.0 / math.sqrt(m))
-    if not (tr > 0.0 and math.isfinite(tr)):
-        return p, False
-    # M + δ·I, δ far above M's rounding and far below gap·tr(M): the same eigenvectors
-    every = np.arange(m)
-    L = np.empty((m, m))
-    if not cholesky_factor(M, every, 0.0, 1e-12 * tr, L):
-        return p, False
+    return M, tr
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _inverse_iteration(L, p):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """Inverse iteration with the Cholesky factor ``L`` from the unit vector ``p`` (in place);
+    whether it settled at rounding level (two more iterations after the change did)."""
+    m = len(p)
     y = np.empty(m)
     settled = -1
     for _ in range(_MAX_INVERSE_ITERATIONS):
@@ -318,9 +248,28 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
             settled = 0
         if settled >= 0:
             settled += 1
-            if settled > 2:  # two more after the change settled at rounding level
-                break
-    if settled <= 2:
+            if settled > 2:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
+    """The unit vector ``p`` minimising ``‖A p‖`` (A (R, 12) of :func:`dlt_system`; the DLT's
+    solution, H&Z Algorithm 7.1) by inverse iteration on ``M = AᵀA``, and whether it is certified:
+    M's second-smallest eigenvalue is at least ``gap·tr(M)`` (Courant–Fischer: ``M + tr(M)·p pᵀ −
+    gap·tr(M)·I`` has a Cholesky factor), so ``p`` is within about ``ε/gap`` of the SVD's. Without
+    the certificate the caller uses the SVD.
+    """
+    M, tr = _normal_matrix(A)
+    m = M.shape[0]
+    p = np.full(m, 1.0 / math.sqrt(m))
+    if not (tr > 0.0 and math.isfinite(tr)):
+        return p, False
+    # M + δ·I, δ far above M's rounding and far below gap·tr(M): the same eigenvectors
+    every = np.arange(m)
+    L = np.empty((m, m))
+    if not cholesky_factor(M, every, 0.0, 1e-12 * tr, L) or not _inverse_iteration(L, p):
         return p, False
     D = M.copy()
     for a in range(m):
@@ -331,23 +280,9 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt.py)
-    """The camera of the normalised DLT's solution ``p`` (H&Z Algorithm 7.1, last step):
-    ``P = T⁻¹ P̃ U`` (``P̃`` = p row-major), scaled so that ``‖P[2, :3]‖ = 1`` (or ``‖P‖ = 1``
-    for an affine-like P) with ``det P[:, :3] > 0`` (else the points' mean depth positive).
-
-    Parameters
-    ----------
-    p : ndarray (12,)
-    U : ndarray (4, 4)
-    T : ndarray (3, 3)
-        The normalisations of :func:`dlt_system` (T an isotropic similarity).
-    X : ndarray (N, 3)
-        The 3D points (for the sign of an affine-like P).
-
-    Returns
-    -------
-    ndarray (3, 4)
-    """
+    """The camera (3, 4) of the normalised DLT's solution ``p`` (12,) (H&Z Algorithm 7.1, last step):
+    ``P = T⁻¹ P̃ U`` (U, T of :func:`dlt_system`), scaled so that ``‖P[2, :3]‖ = 1`` (or ``‖P‖ = 1``
+    for an affine-like P) with ``det P[:, :3] > 0`` (else the mean depth of the points X positive)."""
     B = np.empty((3, 4))
     for r in range(3):
         for c in range(4):

@@ -24,12 +24,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 
-__all__ = [
-    "read_wfm",
-    "parse_wfm",
-    "write_wfm",
-    "format_wfm",
-]
+__all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
 _SECTIONS = {
     "VERTEX LIST": "vertices",
@@ -49,11 +44,6 @@ _FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")
 _FLOAT_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", re.ASCII)
 _INT_RE = re.compile(r"[+-]?\d+", re.ASCII)
 _NONFINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
-
-
-# ------------------------------------------------------------------------------------------
-# Reading
-# ------------------------------------------------------------------------------------------
 
 _CONTROL_RE = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
 
@@ -206,10 +196,8 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
 
 
 def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
-    n, _ = _count(lines, what)
     values = np.zeros(n_units)
-    for _ in range(n):
-        ln, r, _c = lines.next_data(f"an entry of {what}")
+    for _j, ln, r in _items(lines, what, f"{what} entry"):
         parts = r.split()
         if len(parts) != 2:
             raise lines.error(f"expected 'unit value' in {what}, found {r!r}", ln)
@@ -220,22 +208,24 @@ def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
     return values
 
 
+def _items(lines: _Lines, what: str, item: str):
+    """``(index, line number, text)`` of each item of a counted list (``what``: the count's name)."""
+    n, _ = _count(lines, what)
+    for j in range(n):
+        ln, r, _c = lines.next_data(f"{item} {j + 1} of {n}")
+        yield j, ln, r
+
+
 def _read_vertices(lines: _Lines) -> np.ndarray:
     """The vertex list ``v̄`` (N x 3) after its ``# VERTEX LIST:`` header."""
-    n, _ = _count(lines, "vertices")
-    rows = []
-    for j in range(n):
-        ln, r, _c = lines.next_data(f"vertex {j + 1} of {n}")
-        rows.append(_floats(lines, ln, r, 3, f"vertex {j}"))
+    rows = [_floats(lines, ln, r, 3, f"vertex {j}") for j, ln, r in _items(lines, "vertices", "vertex")]
     return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
 def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
     """The face list (T x 3 vertex indices, each below ``n_v``) after its header."""
-    n, _ = _count(lines, "triangles")
     rows = []
-    for j in range(n):
-        ln, r, _c = lines.next_data(f"triangle {j + 1} of {n}")
+    for j, ln, r in _items(lines, "triangles", "triangle"):
         parts = r.split()
         if len(parts) != 3:
             raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
@@ -249,12 +239,7 @@ def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
 
 def _read_texture(lines: _Lines) -> tuple[str, ...]:
     """The raw lines of the texture section (kept for writing the file back)."""
-    n, _ = _count(lines, "texture items")
-    tex = []
-    for j in range(n):
-        _ln, r, _c = lines.next_data(f"texture item {j + 1} of {n}")
-        tex.append(r)
-    return tuple(tex)
+    return tuple(r for _j, _ln, r in _items(lines, "texture items", "texture item"))
 
 
 def _read_global_motion(lines: _Lines) -> np.ndarray:
@@ -266,19 +251,51 @@ def _read_global_motion(lines: _Lines) -> np.ndarray:
     return np.array(rows)
 
 
+def _read_section(lines: _Lines, sec: str, raw: str, found: dict[str, Any]) -> None:
+    """Read section ``sec`` (header line ``raw``) into ``found``."""
+    if sec in found:
+        raise lines.error(f"section {raw!r} appears twice", lines.i)
+    if sec not in ("end", "vertices") and "vertices" not in found:
+        raise lines.error(f"section {raw!r} before the vertex list", lines.i)
+    if sec == "vertices":
+        found[sec] = _read_vertices(lines)
+    elif sec == "faces":
+        found[sec] = _read_triangles(lines, found["vertices"].shape[0])
+    elif sec in ("animation_units", "shape_units"):
+        kind = sec[:-6]  # "animation", "shape"
+        found[sec], found[f"{kind}_unit_names"], found[f"{kind}_unit_fap_units"] = _read_units(
+            lines, found["vertices"].shape[0], sec.replace("_", " "))
+    elif sec in ("animation_parameters", "shape_parameters"):
+        units = sec.replace("parameters", "units")
+        if units not in found:
+            raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
+        found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
+    elif sec == "texture":
+        found[sec] = _read_texture(lines)
+    elif sec == "global_motion":
+        found[sec] = _read_global_motion(lines)
+    else:
+        found[sec] = True
+
+
+def _check_complete(lines: _Lines, found: dict[str, Any]) -> None:
+    """Refuse a file without a required section, or with data after ``# END OF FILE``."""
+    missing = [s for s in _REQUIRED if s not in found]
+    if missing:
+        names = {v: k for k, v in _SECTIONS.items()}
+        raise lines.error("truncated or incomplete file: missing section(s) "
+                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
+                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
+    while lines.i < len(lines.lines):
+        raw = lines.lines[lines.i].strip()
+        lines.i += 1
+        if raw and not raw.startswith("#"):
+            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
+
+
 def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel:
-    """Parse the text of a CANDIDE ``.wfm`` file.
-
-    Parameters
-    ----------
-    text : str or bytes
-        File contents; bytes are decoded as UTF-8, falling back to Latin-1.
-    path : str or Path, optional
-        Used in error messages and stored in the model.
-
-    Returns
-    -------
-    CandideModel
+    """Parse the text of a CANDIDE ``.wfm`` file (bytes: UTF-8, else Latin-1; ``path`` is named
+    by the errors and stored in the model).
 
     Raises
     ------
@@ -286,91 +303,28 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
         If the file is empty, binary, truncated, or has a malformed or inconsistent item.
     """
     where = "<string>" if path is None else path
-    text = _decode(text, where)
-    lines = _Lines(text, where)
+    lines = _Lines(_decode(text, where), where)
     found: dict[str, Any] = {}
-    fap_units: tuple[str | None, ...] = ()
-    shape_fap: tuple[str | None, ...] = ()
-    n_v = -1  # vertices in the file; -1 until the vertex list is read
-    while lines.i < len(lines.lines):
-        raw = lines.lines[lines.i].strip()
-        lines.i += 1
-        if not raw:
-            continue
-        if not raw.startswith("#"):
-            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
-        sec = _section_name(raw)
-        if sec is None:
-            continue
-        if sec in found:
-            raise lines.error(f"section {raw!r} appears twice", lines.i)
-        if sec != "end" and sec != "vertices" and n_v < 0:
-            raise lines.error(f"section {raw!r} before the vertex list", lines.i)
-        if sec == "vertices":
-            found[sec] = _read_vertices(lines)
-            n_v = found[sec].shape[0]
-        elif sec == "faces":
-            found[sec] = _read_triangles(lines, n_v)
-        elif sec == "animation_units":
-            found[sec], names, fap_units = _read_units(lines, n_v, "animation units")
-            found["animation_unit_names"] = names
-        elif sec == "shape_units":
-            found[sec], names, shape_fap = _read_units(lines, n_v, "shape units")
-            found["shape_unit_names"] = names
-        elif sec in ("animation_parameters", "shape_parameters"):
-            units = "animation_units" if sec == "animation_parameters" else "shape_units"
-            if units not in found:
-                raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
-            found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
-        elif sec == "texture":
-            found[sec] = _read_texture(lines)
-        elif sec == "global_motion":
-            found[sec] = _read_global_motion(lines)
-        elif sec == "end":
-            found[sec] = True
-            break
-    missing = [s for s in _REQUIRED if s not in found]
-    if missing:
-        names = {v: k for k, v in _SECTIONS.items()}
-        raise lines.error("truncated or incomplete file: missing section(s) "
-                          + ", ".join(f"'# {names[m]}" + ("'" if m == "end" else ":'") for m in missing)
-                          + ("" if missing != ["end"] else " (the file ends early)"), len(lines.lines))
-    # anything but comments after END OF FILE is an error too
-    while lines.i < len(lines.lines):
+    while lines.i < len(lines.lines) and "end" not in found:
         raw = lines.lines[lines.i].strip()
         lines.i += 1
         if raw and not raw.startswith("#"):
-            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
-    kwargs: dict[str, Any] = {}
-    if "global_motion" in found:
-        kwargs["global_motion"] = found["global_motion"]
+            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
+        sec = _section_name(raw) if raw else None
+        if sec is not None:
+            _read_section(lines, sec, raw, found)
+    _check_complete(lines, found)
+    optional = {k: found[k] for k in ("animation_parameters", "shape_parameters", "texture", "global_motion")
+                if k in found}
     return CandideModel(
-        vertices=found["vertices"],
-        triangles=found["faces"],
-        shape_units=found["shape_units"],
-        animation_units=found["animation_units"],
-        shape_unit_names=found["shape_unit_names"],
-        animation_unit_names=found["animation_unit_names"],
-        animation_unit_fap_units=fap_units,
-        shape_unit_fap_units=shape_fap,
-        animation_parameters=found.get("animation_parameters"),
-        shape_parameters=found.get("shape_parameters"),
-        texture=found.get("texture", ()),
-        path=None if path is None else Path(path),
-        **kwargs,
-    )
+        vertices=found["vertices"], triangles=found["faces"], shape_units=found["shape_units"],
+        animation_units=found["animation_units"], shape_unit_names=found["shape_unit_names"],
+        animation_unit_names=found["animation_unit_names"], animation_unit_fap_units=found["animation_unit_fap_units"],
+        shape_unit_fap_units=found["shape_unit_fap_units"], path=None if path is None else Path(path), **optional)
 
 
 def read_wfm(path: str | Path) -> CandideModel:
     """Read a CANDIDE ``.wfm`` model file.
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    CandideModel
 
     Raises
     ------
@@ -388,11 +342,6 @@ def _read_bytes(path: Path) -> bytes:
     from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
 
     return read_regular_file(path, MODEL_MAX_BYTES, "model")
-
-
-# ------------------------------------------------------------------------------------------
-# Writing
-# ------------------------------------------------------------------------------------------
 
 def _fmt(x: float) -> str:
     return repr(float(x)) if abs(x) >= 1e-6 or x == 0.0 else f"{x:.17g}"

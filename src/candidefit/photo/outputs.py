@@ -126,7 +126,7 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
         r = face.result
         edges = mesh_edges(model.triangles if model is not None else r.mesh.triangles)
         t = thickness if thickness is not None else _face_thickness(out.shape, r.mesh.landmarks)
-        out = draw_overlay(out, r.projected_vertices(), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
+        out = draw_overlay(out, r.camera.project(r.mesh.v_hat), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
                            thickness=t)
     return out
 
@@ -171,10 +171,12 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         for k, face in enumerate(fit.faces):
             r, base = face.result, f"{stem}_face{k}"
             if gltf_model is not None:
-                outputs["gltf"].append(_write_file(files, f"{base}.morph.glb", r.gltf_bytes(gltf_model)))
-            if r.has_pose:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
-                outputs["meshes"] += [_write_file(files, f"{base}.{ext}", r.mesh_bytes(
-                    ext, path=out_dir / f"{base}.{ext}", frame=mesh_frame)) for ext in meshes]
+                r.export(files.temp(f"{base}.morph.glb"), "morph.glb", model=gltf_model)
+                outputs["gltf"].append(str(out_dir / f"{base}.morph.glb"))
+            if r.pose is not None:  # no head pose, no camera frame: no mesh (the JSON's warnings say why)
+                for ext in meshes:
+                    r.export(files.temp(f"{base}.{ext}"), ext, frame=mesh_frame)
+                    outputs["meshes"].append(str(out_dir / f"{base}.{ext}"))
         d = {**fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()
         d["outputs"] = outputs

@@ -19,7 +19,7 @@ from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
-from candidefit.io.gltf import save_glb, track_glb_bytes
+from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tablefiles import csv_text, have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows, short_table
 from candidefit.model.candide import CandideModel
@@ -34,6 +34,7 @@ from candidefit.photo.warmstart import (
     WarmStartGuard,
     fit_tracked_frame,
 )
+from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
@@ -120,7 +121,7 @@ class TrackResult:
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
-        return save_glb(path, self.gltf_bytes(model))
+        return write_file(path, self.gltf_bytes(model))
 
     def openface_rows(self, model: CandideModel | None = None) -> list[dict]:
         """The OpenFace view of :attr:`rows` (:func:`candidefit.io.tables.openface_rows`)."""
@@ -292,8 +293,8 @@ class _FrameLoop:
         animation = None
         if face is not None:
             if self.fixed_shape is None:
-                self.shapes.append(face.result.shape.copy())
-            animation = self.smoother(face.result.animation) if self.smoother is not None else None
+                self.shapes.append(face.result.parameters.s.copy())
+            animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
         elif self.smoother is not None:
             self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
@@ -477,6 +478,6 @@ def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) 
     if face is None:
         return frame
     r = face.result
-    v = r.mesh.v_hat if animation is None else model.deform(r.shape, animation)
+    v = r.mesh.v_hat if animation is None else model.deform(r.parameters.s, animation)
     pts = r.camera.project(v)
     return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)

@@ -159,12 +159,12 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         result = FitResult.from_dict(d, model)
     except InputError as exc:
         raise InputError(f"not a candidefit result: {exc.message}", path) from None
-    pose = result.pose_camera
-    frame = ViewFrame(shape=np.nan_to_num(result.shape), animation=np.nan_to_num(result.animation),
+    pose = None if result.pose is None else result.pose.camera
+    frame = ViewFrame(shape=np.nan_to_num(result.parameters.s), animation=np.nan_to_num(result.parameters.a),
                       projection=np.asarray(result.camera.matrix, dtype=float) if result.finite else None,
                       rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
                       pose_deg=None if pose is None else _euler(pose.R),
-                      e_flip=int(result.e_flip), error_px=_finite(result.reprojection_rmse_px),
+                      e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
                       time_s=None, label=f"face {face % len(faces)}")
     size = doc.get("image_size", d.get("image_size"))
     image_size = None if size is None else (int(size[0]), int(size[1]))
@@ -179,7 +179,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
 
 def _not_finite_note(result: Any) -> str:
     """What the page shows of a result with NaN or infinite values (a failed fit)."""
-    units = np.concatenate([np.ravel(result.shape), np.ravel(result.animation)])
+    units = np.concatenate([np.ravel(result.parameters.s), np.ravel(result.parameters.a)])
     bad = int(np.count_nonzero(~np.isfinite(units)))
     units_shown = (f"{bad} of its {units.size} unit values are NaN or infinite, shown as 0 (the mean face), and "
                    if bad else "")
