@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitter
-from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD, head_angles
+from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, head_angles
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.head_pose import _yaw_pitch_roll, head_pose
 from candidefit.geometry.rotations import euler_from_rotation, rotation_from_euler
@@ -51,6 +51,54 @@ def test_standard_errors_grow_with_the_noise():
     se = [head_pose(X, x + rng.normal(0, sd, x.shape), 640.0, (319.5, 239.5), se_floor_deg=2.0).standard_errors
           for sd in (1.0, 8.0)]
     assert np.all(se[1] > se[0]) and np.all(se[0] > 2.0)
+
+
+def test_depth_term_is_the_yaw_change_under_a_deeper_face():
+    """On an exact view turned by yaw y, depth scaled by k turns the pose to atan(tan y / k): the
+    depth term of the yaw's standard error is depth_sd · sin(2y)/2 (radians); pitch and roll keep
+    none, and a frontal face none at all."""
+    X = np.random.default_rng(5).normal(0, 0.3, (40, 3))
+    for yaw in (0.0, 40.0):
+        R = rotation_from_euler(yaw, 0.0, 0.0)
+        x = 500.0 * X @ R[:2].T + [320.0, 240.0]
+        se = head_pose(X, x, 640.0, (319.5, 239.5), depth_sd=0.15).standard_errors
+        expected = 0.15 * math.degrees(math.sin(math.radians(2 * yaw)) / 2)
+        np.testing.assert_allclose(se, [expected, 0.0, 0.0], rtol=0, atol=1e-3)
+
+
+def test_depth_sd_is_the_spread_of_scanned_faces(model, shared_dir):
+    """DEPTH_SD is the SD of the depth-to-width scale (z/x) of Surrey Face Model samples, each
+    aligned to CANDIDE-3's mean non-contour feature points with one scale per axis."""
+    eos = pytest.importorskip("eos")
+    from scipy.optimize import least_squares
+
+    sfm = shared_dir / "eos-sfm"
+    if not (sfm / "sfm_shape_3448.bin").is_file():
+        pytest.skip("no Surrey Face Model files")
+    shape_model = eos.morphablemodel.load_model(str(sfm / "sfm_shape_3448.bin")).get_shape_model()
+    mapper = eos.core.LandmarkMapper(str(sfm / "ibug_to_sfm.txt"))
+    scheme = get_scheme("ibug68", model)
+    pairs = [(v, mapper.convert(str(i + 1))) for i, v, c in
+             zip(scheme.point_indices.tolist(), scheme.vertex_indices.tolist(), scheme.contour.tolist(), strict=True)
+             if not c and mapper.convert(str(i + 1)) is not None]
+    C = model.vertices[[v for v, _ in pairs]]
+    rows = np.ravel([[3 * int(k), 3 * int(k) + 1, 3 * int(k) + 2] for _, k in pairs])
+    mean = np.asarray(shape_model.get_mean(), float)[rows]
+    basis = np.asarray(shape_model.get_orthonormal_pca_basis(), float)[rows]
+    sd = np.sqrt(np.asarray(shape_model.get_eigenvalues(), float))
+
+    def depth_to_width(P):
+        def res(p):
+            return ((C @ Rotation.from_rotvec(p[:3]).as_matrix().T) * p[3:6] + p[6:] - P).ravel()
+        p = least_squares(res, np.r_[0, 0, 0, 100, 100, 100, 0, 0, 0]).x
+        return p[5] / p[3]
+
+    rng = np.random.default_rng(0)
+    ratios = [depth_to_width((mean + basis @ (sd * rng.standard_normal(sd.size))).reshape(-1, 3)) for _ in range(200)]
+    assert len(pairs) == 39
+    assert float(np.std(ratios)) == pytest.approx(DEPTH_SD, abs=0.015)
+    # CANDIDE-3's depth for its width is the scanned mean's within 5%, a third of the spread
+    assert depth_to_width(mean.reshape(-1, 3)) == pytest.approx(1.05, abs=0.005)
 
 
 @pytest.mark.parametrize("bad", ["coplanar", "few"])

@@ -37,7 +37,7 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.fit.checks import WARNING_CODES, FitWarning, numeric_warnings, pose_checks
-from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
+from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, PinholeCamera, camera_from_dict
 from candidefit.geometry.head_pose import head_pose
@@ -791,7 +791,8 @@ def head_pose_state(result: FitResult, X: np.ndarray, landmarks: np.ndarray) -> 
     numeric: list[str] = []
     try:
         with numeric_warnings(numeric):
-            pose = head_pose(X, landmarks, f, pp, frame=R_HEAD, se_factor=SE_INFLATION, se_floor_deg=SE_FLOOR_DEG)
+            pose = head_pose(X, landmarks, f, pp, frame=R_HEAD, se_factor=SE_INFLATION, se_floor_deg=SE_FLOOR_DEG,
+                             depth_sd=DEPTH_SD)
     except (CandidefitError, np.linalg.LinAlgError) as exc:  # degenerate: no pose; the fit stands
         depth = float(np.ptp(X[:, 2])) if len(X) else 0.0
         return _HeadPose(None, (f"no scaled-orthographic pose fits the {len(X)} rigid model points (depth "

@@ -11,7 +11,9 @@ pose").
 Standard errors: the covariance ``σ² (JᵀJ)⁻¹`` of the normal equations of the reprojection
 error at that pose (rotation increment ``exp([δ]_x) R``, scale, translation; ``σ²`` the
 residual variance), propagated to the yaw/pitch/roll of ``R @ frame``, times ``se_factor``, with
-``se_floor_deg`` added in quadrature (the caller's calibration). The affine camera's anisotropy
+the angles' change under an uncertain depth scale (``depth_sd``: the relative standard deviation of
+the points' depth, which one view cannot determine) and ``se_floor_deg`` added in quadrature (the
+caller's calibration). The affine camera's anisotropy
 ``σ₁/σ₂`` (1 for a rigidly turned copy of the points) measures how well a rigid turn explains
 them.
 
@@ -21,17 +23,20 @@ placed in camera coordinates.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread, weak_perspective_affine
+from candidefit.geometry.estimation import _check_spread
 from candidefit.geometry.rotations import euler_from_rotation, skew
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
 
 _EULER_STEP = 1e-6  # radians, the central differences of the Euler angles
+_DEPTH_STEP = 0.02  # relative, the central differences of the angles in the depth scale
 _GIMBAL_DEG = 89.0
 
 
@@ -72,8 +77,17 @@ def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
 
 def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Yaw, pitch, roll (degrees) of ``R @ frame``: a body frame given in model coordinates, seen
-    through the model-to-camera rotation ``R``."""
-    return np.array(euler_from_rotation(np.asarray(R) @ frame))
+    through the model-to-camera rotation ``R`` (the closed form of :func:`_yaw_pitch_roll`, the
+    general conversion near gimbal lock).
+
+    >>> frame_angles(np.diag([1.0, -1.0, -1.0]), np.eye(3)) + 0.0  # the camera's frontal view
+    array([0., 0., 0.])
+    """
+    RH = np.asarray(R, dtype=float) @ frame
+    ang = _yaw_pitch_roll(RH)
+    if abs(ang[1]) > _GIMBAL_DEG:
+        return np.array(euler_from_rotation(RH))
+    return ang
 
 
 def _residuals(R: np.ndarray, s: float, t: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -94,21 +108,63 @@ def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
 
 #: first-order rotation increments ``I + [±h e_i]_x`` (their second-order terms cancel in central differences)
 _STEPS = np.eye(3) + skew(np.vstack([_EULER_STEP * np.eye(3), -_EULER_STEP * np.eye(3)]))
+#: the affine camera of the points, and of the points with their depth scaled by ``1 ± h``
+_DEPTH_SCALES = np.array([[[1.0, 1.0, 1.0]], [[1.0, 1.0, 1.0 + _DEPTH_STEP]], [[1.0, 1.0, 1.0 - _DEPTH_STEP]]])
 
 
-def _angles_and_jacobian(R: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`frame_angles` (3,) and ``d (yaw, pitch, roll) / d δ`` (3, 3) at ``exp([δ]_x) R``,
-    degrees per radian, by central differences (one vectorised Euler conversion)."""
-    RH = R @ frame
-    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH]))  # (7, 3)
-    J = ((ang[1:4] - ang[4:7] + 180.0) % 360.0 - 180.0).T / (2 * _EULER_STEP)
+def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`frame_angles` (3,) of ``Rs[0]``, ``d (yaw, pitch, roll) / d δ`` (3, 3) at
+    ``exp([δ]_x) Rs[0]`` (degrees per radian) and ``d (yaw, pitch, roll) / d k`` (3,) of the depth
+    scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``), by central differences (one vectorised
+    Euler conversion)."""
+    RH = Rs[0] @ frame
+    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
+    diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
+    J, dk = diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
     if abs(ang[0, 1]) > _GIMBAL_DEG:  # the closed form loses roll near ±90° pitch: the general one
-        return frame_angles(R, frame), J
-    return ang[0], J
+        return frame_angles(Rs[0], frame), J, dk
+    return ang[0], J, dk
+
+
+def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2): ``M`` (2, 3), ``X̄``, ``x̄``."""
+    Xm, xm = X.mean(axis=0), x.mean(axis=0)
+    Xc = X - Xm
+    return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
+
+
+def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations (..., 3, 3) whose first two rows are the orthonormal rows nearest to 2 × 3
+    matrices ``M`` (..., 2, 3), and ``M``'s singular values (..., 2): the polar factor
+    ``(M Mᵀ)^(-1/2) M`` (= ``U Vᵀ`` of the SVD), the third row the first two's cross product;
+    closed form, vectorised."""
+    G = M @ M.swapaxes(-1, -2)
+    g00, g01, g11 = G[..., 0, 0], G[..., 0, 1], G[..., 1, 1]
+    half = np.sqrt(((g00 - g11) / 2) ** 2 + g01**2)
+    sv = np.sqrt(np.maximum(np.stack([(g00 + g11) / 2 + half, (g00 + g11) / 2 - half], -1), 0.0))
+    root_det = sv[..., 0] * sv[..., 1]
+    a, c = g00 + root_det, g11 + root_det  # sqrt(G) = [[a, g01], [g01, c]] / sqrt(tr G + 2 √det)
+    scale = np.sqrt(g00 + g11 + 2 * root_det) / (a * c - g01**2)
+    u, v = scale[..., None] * (c[..., None] * M[..., 0, :] - g01[..., None] * M[..., 1, :]), \
+        scale[..., None] * (a[..., None] * M[..., 1, :] - g01[..., None] * M[..., 0, :])
+    w = np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1], u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+                  u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], -1)
+    return np.stack([u, v, w], -2), sv
+
+
+def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
+    """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
+    r = _residuals(Rs[0], s, t, X, x).ravel()
+    J = _jacobian(Rs[0], s, X)
+    cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
+    angles, A, dk = _angles_and_jacobians(Rs, frame)
+    var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
+    return angles, np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
-              frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0) -> HeadPose:
+              frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0,
+              depth_sd: float = 0.0) -> HeadPose:
     """The scaled-orthographic pose of rigid points ``X`` (N, 3) seen at ``x`` (N, 2).
 
     Parameters
@@ -120,8 +176,9 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     principal_point : (float, float)
     frame : ndarray (3, 3), optional
         The body frame whose angles are reported, in model coordinates (default: the model's).
-    se_factor, se_floor_deg : float
-        The standard errors are ``sqrt((se_factor · σ_NE)² + se_floor_deg²)``.
+    se_factor, se_floor_deg, depth_sd : float
+        The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``,
+        ``∂θ/∂k`` the angles' change per relative change ``k`` of the points' depth.
 
     Returns
     -------
@@ -139,13 +196,13 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
     _check_spread(X, None, what, 3)
     _check_spread(x, None, what, 2)
-    R, s, t, aniso = weak_perspective_affine(X, x, None)
-    r = _residuals(R, s, t, X, x).ravel()
-    J = _jacobian(R, s, X)
-    cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
-    angles, A = _angles_and_jacobian(R, np.eye(3) if frame is None else np.asarray(frame, dtype=float))
-    var = np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0)
-    se = np.sqrt(se_factor**2 * var + se_floor_deg**2)
+    M, Xm, xm = _affine_camera(X, x)
+    Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
+    R, s = Rs[0], float(sv[0].mean())
+    aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
+    t = xm - s * R[:2] @ Xm
+    frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
+    angles, se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
     c = np.asarray(principal_point, dtype=float)
     rvec = Rotation.from_matrix(R).as_rotvec()  # R is orthonormal by construction
     camera = PinholeCamera(rvec, np.array([*(t - c) / s, focal_length / s]),
