@@ -209,6 +209,23 @@ def test_pose_metrics_mae_bins_bias_and_over_10():
     assert m["ms_per_face"] == pytest.approx(1.0)
 
 
+def test_pose_metrics_se_coverage_and_warned_counts():
+    """se_coverage counts the faces whose head-angle error is within 1.96 SE; warned counts
+    pose_unreliable among the faces off by > 10° and among the others; baselines have neither."""
+    from dataclasses import replace
+
+    from candidefit.evaluation.aflw import pose_metrics
+
+    recs = [replace(_rec(0.0, (1.0, 0.0, 0.0)), se=(1.0, 1.0, 1.0), warned=False),   # yaw inside
+            replace(_rec(0.0, (3.0, 0.0, 0.0)), se=(1.0, 1.0, 1.0), warned=True),    # yaw outside
+            replace(_rec(0.0, (0.0, 15.0, 0.0)), se=(1.0, 10.0, 1.0), warned=True),  # pitch inside, off by 15
+            replace(_rec(0.0, (0.0, 0.0, 12.0)), se=(1.0, 1.0, 2.0), warned=False)]  # roll outside, off by 12
+    m = pose_metrics(recs)
+    assert m["se_coverage"] == pytest.approx({"yaw": 0.75, "pitch": 1.0, "roll": 0.75})
+    assert m["warned"] == {"over_10deg": 1, "over_10deg_faces": 2, "good": 1, "good_faces": 2}
+    assert "se_coverage" not in pose_metrics([_rec(0.0, (1.0, 0.0, 0.0))])
+
+
 @pytest.mark.parametrize("missing, left_out", [("eos", {"eos", "solvepnp"}), ("cv2", {"solvepnp"})])
 def test_a_missing_extra_leaves_its_baseline_out_with_one_line_naming_the_extra(monkeypatch, missing, left_out):
     import importlib.util

@@ -11,7 +11,8 @@ change of :mod:`candidefit.evaluation.aflw_data` and compared with the ground tr
 method, :func:`pose_metrics` gives the yaw, pitch and roll MAE and their mean, the median and 95th
 percentile of the geodesic error, the fraction of faces with an angle off by more than 10°, the
 mean signed pitch error of the faces with |yaw| < 30°, each also per |yaw| bin (0–30, 30–60,
-60–90°), and the CPU time per face of the fit and the pose.
+60–90°), and the CPU time per face of the fit and the pose; for candidefit's methods also how
+often the truth lies within ±1.96 standard errors and how many faces carry ``pose_unreliable``.
 
 The nine AFLW images with their ``.mat`` files also go through the photo path
 (:func:`photo_poses`: dlib and MediaPipe, DLT-S-λ). A fit without a head pose counts as failed
@@ -46,6 +47,7 @@ from candidefit.evaluation.aflw_data import (
     read_aflw,
 )
 from candidefit.evaluation.protocol import VARIANTS, checked_variants
+from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -111,6 +113,9 @@ class PoseRecord:
     roll: float | None = None
     geodesic_deg: float | None = None
     error: str | None = None
+    #: candidefit's yaw/pitch/roll standard errors (degrees, its head frame) and ``pose_unreliable``
+    se: tuple[float, float, float] | None = None
+    warned: bool | None = None
 
     @property
     def ok(self) -> bool:
@@ -249,8 +254,8 @@ class _AflwWorker:
         return self._sfm
 
 
-def _timed(fn) -> tuple[np.ndarray | None, float, str | None]:
-    """``(AFLW rotation or None, CPU ms, error)`` of ``fn()`` (which returns an AFLW rotation)."""
+def _timed(fn) -> tuple[Any, float, str | None]:
+    """``(value or None, CPU ms, error)`` of ``fn()`` (an AFLW rotation, or a fit's result)."""
     t0 = time.process_time()
     try:
         R = fn()
@@ -262,7 +267,20 @@ def _timed(fn) -> tuple[np.ndarray | None, float, str | None]:
 
 def _candidefit_pose(worker: _AflwWorker, landmarks, size, variant):
     res = worker.fitters.fit_landmarks(landmarks, "ibug68", image_size=size, method=variant)
-    return aflw_pose_of_result(res)
+    R = aflw_pose_of_result(res)
+    return None if R is None else (R, res)
+
+
+def _candidefit_record(face: AflwFace, set_name: str, variant: str, out, ms: float, err) -> PoseRecord:
+    """The record of a candidefit fit (``out``: its AFLW rotation and result, or None), with the
+    pose's standard errors and whether it carries ``pose_unreliable``."""
+    if out is None:
+        return _record(face, set_name, variant, None, ms, err)
+    R, res = out
+    se = res.pose_dict()["standard_errors"]
+    return replace(_record(face, set_name, variant, R, ms, err),
+                   se=None if se is None else (se["yaw"], se["pitch"], se["roll"]),
+                   warned="pose_unreliable" in res.warning_codes)
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
@@ -293,7 +311,7 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
     out = []
     for s, lm in face.landmarks.items():
         for v in worker.variants:
-            out.append(_record(face, s, v, *_timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))))
+            out.append(_candidefit_record(face, s, v, *_timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))))
         if "eos" in worker.baselines:
             out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
         if "solvepnp" in worker.baselines:
@@ -370,7 +388,8 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
     ``pitch_mae_deg``, ``roll_mae_deg``, ``mae_deg``, ``geodesic_median_deg``, ``geodesic_p95_deg``,
     ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, ``bins`` (per |yaw| bin the same and its
     ``pitch_bias_deg``, the mean signed pitch error), ``ms_per_face`` (median CPU ms), ``faces``,
-    ``no_pose`` and ``errors``."""
+    ``no_pose`` and ``errors``; for candidefit's methods also ``se_coverage`` and ``warned``
+    (:func:`_uncertainty_stats`)."""
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
@@ -385,6 +404,33 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
         sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | last)
         out["bins"][_bin_key(lo, hi)] = _error_stats({a: v[sel] for a, v in e.items()})
     out["ms_per_face"] = _f(float(np.median([r.ms for r in recs]))) if recs else None
+    out.update(_uncertainty_stats([r for r in recs if r.ok]))
+    return out
+
+
+def _head_angles_of(yaw, pitch, roll) -> np.ndarray:
+    """candidefit's head angles (yaw, pitch, roll; its head frame) of an AFLW rotation's angles."""
+    return np.array(euler_from_rotation(aflw_rotation_from_camera(aflw_rotation(yaw, pitch, roll))))
+
+
+def _uncertainty_stats(ok: Sequence[PoseRecord]) -> dict:
+    """``se_coverage`` (per angle, the fraction of faces whose true head angle lies within ±1.96 of
+    the standard errors, in candidefit's head frame) and ``warned`` (``pose_unreliable`` among the
+    faces with an angle off by > 10° and among the others); empty for a method without them."""
+    out: dict = {}
+    with_se = [r for r in ok if r.se is not None]
+    if with_se:
+        err = np.array([angle_error_deg(_head_angles_of(r.yaw, r.pitch, r.roll),
+                                        _head_angles_of(r.yaw_gt, r.pitch_gt, r.roll_gt)) for r in with_se])
+        inside = np.abs(err) <= 1.96 * np.array([r.se for r in with_se])
+        out["se_coverage"] = dict(zip(("yaw", "pitch", "roll"), map(float, inside.mean(axis=0)), strict=True))
+    flagged = [r for r in ok if r.warned is not None]
+    if flagged:
+        off = np.max(np.abs(angle_error_deg([[r.yaw, r.pitch, r.roll] for r in flagged],
+                                            [[r.yaw_gt, r.pitch_gt, r.roll_gt] for r in flagged])), axis=1) > OVER_DEG
+        warned = np.array([bool(r.warned) for r in flagged])
+        out["warned"] = {"over_10deg": int(np.sum(warned & off)), "over_10deg_faces": int(np.sum(off)),
+                         "good": int(np.sum(warned & ~off)), "good_faces": int(np.sum(~off))}
     return out
 
 

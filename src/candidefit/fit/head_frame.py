@@ -31,5 +31,9 @@ DEPTH_SD = 0.15
 
 
 def head_angles(R: np.ndarray) -> np.ndarray:
-    """Yaw, pitch, roll (degrees) of the head frame of the model-to-camera rotation ``R``."""
+    """Yaw, pitch, roll (degrees) of the head frame of the model-to-camera rotation ``R``.
+
+    >>> head_angles(np.diag([1.0, -1.0, -1.0])).round(2) + 0.0  # the model frame seen frontally
+    array([0. , 4.1, 0. ])
+    """
     return frame_angles(R, R_HEAD)

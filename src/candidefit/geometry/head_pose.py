@@ -188,6 +188,15 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     ------
     InputError
         Fewer than 4 points, coplanar 3D points or collinear image points.
+
+    Examples
+    --------
+    A frontal view (image y down) at 100 px per model unit: no turn, depth ``f / s`` = 5.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
+    >>> pose = head_pose(X, 100 * X[:, :2] * [1, -1] + [320, 240], 500.0, (319.5, 239.5))
+    >>> pose.angles.round(6) + 0.0, round(float(pose.camera.t[2]), 6)
+    (array([0., 0., 0.]), 5.0)
     """
     X = np.asarray(X, dtype=float)
     x = np.asarray(x, dtype=float)
