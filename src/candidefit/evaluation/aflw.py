@@ -311,7 +311,8 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
     out = []
     for s, lm in face.landmarks.items():
         for v in worker.variants:
-            out.append(_candidefit_record(face, s, v, *_timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))))
+            timed = _timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))
+            out.append(_candidefit_record(face, s, v, *timed))
         if "eos" in worker.baselines:
             out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
         if "solvepnp" in worker.baselines:
