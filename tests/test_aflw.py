@@ -307,13 +307,20 @@ def test_cli_json_has_the_keys(tmp_path):
     assert json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8")) == out
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"report.md", "results.json", "records.csv",
                                                              "geodesic.png", "yaw_bins.png", "pitch_error.png"}
-    assert "| DLT-S-lambda |" in (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    report = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    assert "| DLT-S-lambda |" in report and "| DLT-S-lambda | pt3d68 |" in report  # the standard errors' table
+    header = (tmp_path / "out" / "records.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    assert header[-3:] == ["se_yaw", "se_pitch", "se_roll"] and "warned" in header
     assert out["faces"] == 3 and out["landmarks"] == ["pt3d68", "reannotated"]
     for s in out["landmarks"]:
         block = out["sets"][s]
         for m in [block["methods"]["DLT-S-lambda"], block["methods"]["A6-WP"], *block["baselines"].values()]:
             assert set(KEYS) <= set(m)
             assert set(m["bins"]) == {"0-30", "30-60", "60-90"}
+        dlt = block["methods"]["DLT-S-lambda"]
+        assert set(dlt["se_coverage"]) == {"yaw", "pitch", "roll"}
+        assert dlt["warned"]["over_10deg_faces"] + dlt["warned"]["good_faces"] == 3
+        assert all("se_coverage" not in m for m in block["baselines"].values())
         assert set(block["baselines"]) <= {"eos", "solvepnp"}
 
 

@@ -22,8 +22,8 @@ from candidefit.evaluation.aflw_data import angle_error_deg
 from candidefit.evaluation.report import _fmt, _plt, _save, markdown_table
 from candidefit.util.atomic import atomic_write_text
 
-__all__ = ["aflw_tables", "aflw_markdown_report", "plot_aflw_geodesic", "plot_aflw_bins", "plot_aflw_pitch",
-           "write_aflw_report"]
+__all__ = ["aflw_tables", "uncertainty_table", "aflw_markdown_report", "plot_aflw_geodesic", "plot_aflw_bins",
+           "plot_aflw_pitch", "write_aflw_report"]
 
 #: The methods of the headline table and the pitch-error plot.
 KEY_METHODS = ("DLT-S-lambda", "A6-WP", "eos", "solvepnp")
@@ -76,6 +76,21 @@ def before_table(summary: dict) -> tuple[list[str], list[list[str]]]:
                                                       _pct(m["over_10deg_fraction"]),
                                                       _fmt(m["pitch_bias_frontal_deg"]))]
                     + [_fmt(ms[0]["ms_per_face"])])
+    return headers, rows
+
+
+def uncertainty_table(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """Per candidefit method and landmark set: ``se_coverage`` (yaw / pitch / roll) and ``warned``."""
+    headers = ["method", "landmarks", "truth within ±1.96 SE (yaw / pitch / roll)",
+               "warned, off by > 10°", "warned, others"]
+    rows = []
+    for s, block in summary["sets"].items():
+        for name, m in block["methods"].items():
+            if "se_coverage" not in m:
+                continue
+            c, w = m["se_coverage"], m["warned"]
+            rows.append([name, s, " / ".join(_pct(c[a]) for a in ("yaw", "pitch", "roll")),
+                         f"{w['over_10deg']}/{w['over_10deg_faces']}", f"{w['good']}/{w['good_faces']}"])
     return headers, rows
 
 
@@ -174,6 +189,12 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               "`> 10°` the fraction of faces with any of the three angles off by more than 10°; pitch bias the "
               "mean signed pitch error (estimate − truth, AFLW's sign: > 0 chin up) of the faces with |yaw| < "
               "30°; `no pose` faces without a head pose (left out of the errors).", ""]
+    unc = uncertainty_table(summary)
+    if unc[1]:
+        parts += ["## Standard errors and `pose_unreliable`", "", markdown_table(*unc), "",
+                  "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
+                  "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
+                  "among the others.", ""]
     for key, label in (("geodesic", "geodesic error per method"), ("yaw_bins", "MAE per |yaw| bin"),
                        ("pitch_error", "pitch error against yaw")):
         if key in plots:
@@ -187,12 +208,15 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
 
 
 def _records_csv(records) -> str:
-    names = [f.name for f in fields(records[0])] if records else []
+    """One row per record; the standard errors in three columns ``se_yaw``, ``se_pitch``, ``se_roll``."""
+    names = [f.name for f in fields(records[0]) if f.name != "se"] if records else []
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
+    w.writerow(names + (["se_yaw", "se_pitch", "se_roll"] if records else []))
     for r in records:
-        w.writerow(["" if v is None else v for v in asdict(r).values()])
+        row = asdict(r)
+        se = row.pop("se") or ("", "", "")
+        w.writerow(["" if v is None else v for v in row.values()] + list(se))
     return buf.getvalue()
 
 
