@@ -1,22 +1,12 @@
 """``candidefit evaluate --data aflw2000``: head pose against AFLW2000-3D's ground truth.
 
-Every face of the protocol (:func:`candidefit.evaluation.aflw_data.protocol_faces`, 987 faces) is
-fitted, per landmark set (``pt3d68``, ``reannotated``), by every variant of the paper and by two
-baselines on the same landmarks in the same run: eos (``fit_shape_and_pose`` with the Surrey Face
-Model, its default fit: contour, 5 iterations) and OpenCV's ``solvePnP`` with the iBUG points of the
-Surrey Face Model's mean shape (:func:`sfm_ibug_points`), focal length = image width, principal
-point at the image centre, restarted from a few poses when the plain call puts the face behind the
-camera (:func:`solvepnp_rotation`). Each estimate is converted to AFLW's rotation by the one frame
-change of :mod:`candidefit.evaluation.aflw_data` and compared with the ground truth: per
-method, :func:`pose_metrics` gives the yaw, pitch and roll MAE and their mean, the median and 95th
-percentile of the geodesic error, the fraction of faces with an angle off by more than 10°, the
-mean signed pitch error of the faces with |yaw| < 30°, each also per |yaw| bin (0–30, 30–60,
-60–90°), and the CPU time per face of the fit and the pose; for candidefit's methods also how
-often the truth lies within ±1.96 standard errors and how many faces carry ``pose_unreliable``.
-
-The nine AFLW images with their ``.mat`` files also go through the photo path
-(:func:`photo_poses`: dlib and MediaPipe, DLT-S-λ). A fit without a head pose counts as failed
-(``no_pose``) and is left out of the errors.
+Every protocol face (:func:`candidefit.evaluation.aflw_data.protocol_faces`) is fitted, per
+landmark set, by every variant and, on the same landmarks in the same run, by eos (its default
+``fit_shape_and_pose``) and OpenCV's ``solvePnP`` with the Surrey Face Model mean's iBUG points
+(:func:`solvepnp_rotation`); each estimate is converted to AFLW's rotation
+(:mod:`candidefit.evaluation.aflw_data`) and :func:`pose_metrics` measures it. The nine AFLW
+images with ``.mat`` files also go through the photo path (:func:`photo_poses`). A fit without a
+head pose counts as failed (``no_pose``). Protocol and columns: docs/research/evaluation.md.
 """
 
 from __future__ import annotations

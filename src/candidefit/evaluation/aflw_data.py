@@ -1,34 +1,13 @@
 """The AFLW2000-3D head-pose data (Zhu et al., CVPR 2016) and its angle convention.
 
-``../shared/aflw2000`` (its README) holds, per face, 68 landmarks in two versions
-(``landmarks_pt3d68.csv``: the 2D part of the fitted 3D model's landmarks;
-``landmarks_reannotated68.csv``: 3DDFA's manual re-annotation, the jaw on the visible outline),
-``id, index, image_name, x0, y0, …, x67, y67, width, height`` in 1-based MATLAB pixels, and the
-ground-truth pose ``pose_gt.csv`` (``id, …, yaw_deg, pitch_deg, roll_deg, source, …,
-in_eval_range_99``). :func:`read_aflw` reads them (a malformed row is skipped with one warning
-line naming the file and line, and counted) and :func:`protocol_faces` picks the evaluated faces:
-``in_eval_range_99 == 1`` and not a ``fit_all3`` row (987 faces on the shared files).
-
-The angle convention
---------------------
-AFLW's rotation is ``R = Rx(pitch) · Ry(yaw) · Rz(roll)`` with Zhu's matrices (the transposes of
-the usual right-handed ones), mapping a model point ``X`` (x to the image's right on a frontal
-face, y up, z toward the camera) to ``V = s·R·X + t`` with pixel ``u = V_x``, ``v = H + 1 − V_y``:
-``V`` has x right, y up, z toward the viewer. Signs: yaw > 0 the face turns toward image left,
-pitch > 0 chin up, roll > 0 clockwise on screen.
-
-**The frame change** (:func:`aflw_rotation_from_camera`). candidefit's model frame (CANDIDE-3:
-x to the face's left, i.e. the viewer's right, y up, z out of the face toward the viewer), the
-Surrey Face Model's (eos) and AFLW's (the Basel Face Model's) are the same axes. A camera rotation
-``R_cam`` maps the model into OpenCV camera coordinates (x right, y down, z away from the camera),
-which are ``V``'s axes with y and z reversed, so ``R_aflw = diag(1, −1, −1) · R_cam``. For
-candidefit, ``R_cam = diag(1, −1, −1) · R_head`` (geometry.cameras), so AFLW's matrix *is*
-candidefit's ``R_head = Ry(yaw)·Rx(pitch)·Rz(roll)``; only the Euler triples differ (order and
-signs: to first order AFLW's yaw, pitch and roll are minus candidefit's). eos's rotation maps the
-model into OpenGL view coordinates (x right, y up, z toward the viewer), ``V``'s own axes
-(:func:`camera_rotation_from_opengl`). Errors are taken between rotations: each estimate is
-converted to AFLW's matrix, its angles read with :func:`aflw_angles`, and the geodesic angle
-(:func:`geodesic_deg`) compares matrices, never Euler triples of different conventions.
+:func:`read_aflw` reads ``../shared/aflw2000`` (its README: 68 landmarks per face in two versions,
+``landmarks_pt3d68.csv`` and ``landmarks_reannotated68.csv``, 1-based pixels, and ``pose_gt.csv``);
+a malformed row is skipped with one warning line naming the file and line, and counted.
+:func:`protocol_faces` picks the evaluated faces (``in_eval_range_99 == 1``, not ``fit_all3``: 987).
+AFLW's rotation is ``R = Rx(pitch)·Ry(yaw)·Rz(roll)`` with Zhu's matrices; every estimate is
+converted to it by one frame change, ``R_aflw = diag(1, −1, −1) · R_camera``
+(:func:`aflw_rotation_from_camera`; derivation and signs: docs/research/evaluation.md, "AFLW2000-3D"),
+and compared as matrices (:func:`geodesic_deg`), never as Euler triples of different conventions.
 """
 
 from __future__ import annotations

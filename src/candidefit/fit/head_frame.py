@@ -1,12 +1,6 @@
-"""The head angles of a fit and the calibration of their standard errors.
-
-The head frame is CANDIDE-3's (:mod:`candidefit.model.frame`: its frontal direction turned by
-4.1° about x). :data:`SE_INFLATION` and :data:`SE_FLOOR_DEG` calibrate the normal-equation
-standard errors of :func:`candidefit.geometry.head_pose.head_pose`: the residuals of the pose are
-model error more than landmark noise (the fitted shape absorbs part of it, and it is correlated
-between neighbouring points), so the plain errors are too small; both constants were set once,
-globally, on AFLW2000-3D (docs/estimator.md, "Head pose"). :data:`DEPTH_SD` adds what one view
-cannot tell: how deep the face is for its width, taken from the spread of scanned faces.
+"""The head angles of a fit (CANDIDE-3's head frame, :mod:`candidefit.model.frame`) and the
+calibration of their standard errors (:func:`candidefit.geometry.head_pose.head_pose`'s
+``se_factor``, ``se_floor_deg``, ``depth_sd``; measured in docs/estimator.md, "Head pose").
 """
 
 from __future__ import annotations
@@ -18,7 +12,8 @@ from candidefit.model.frame import FRONTAL_TILT_DEG, R_HEAD
 
 __all__ = ["FRONTAL_TILT_DEG", "R_HEAD", "SE_INFLATION", "SE_FLOOR_DEG", "DEPTH_SD", "head_angles"]
 
-#: Factor on the normal-equation standard errors of the head pose.
+#: Factor on the normal-equation standard errors of the head pose: its residuals are model error,
+#: partly absorbed by the fitted shape and correlated between points (set once on AFLW2000-3D).
 SE_INFLATION = 2.5
 #: Added in quadrature to every head-pose standard error, degrees: the ground truth's own
 #: uncertainty (±1–3° on AFLW2000-3D) and that of the frontal direction.

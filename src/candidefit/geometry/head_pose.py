@@ -1,29 +1,16 @@
-"""The pose of rigid 3D points seen by a scaled orthographic camera, with standard errors and a
-measure of how rigidly they fit.
+"""The pose of rigid 3D points seen by a scaled orthographic camera ``x ≈ s·R[:2]·X + t``, with
+standard errors and a measure of how rigidly they fit.
 
-:func:`head_pose` reads the pose of 3D points seen at pixels ``x ≈ s·R[:2]·X + t`` (scaled
-orthographic, the camera model of the usual head-pose ground truth, e.g. AFLW2000-3D): the
-closed form of :func:`candidefit.geometry.estimation.estimate_weak_perspective` (the affine
-least-squares camera, rounded to the nearest scaled rotation). No iteration: polishing it by
-Gauss–Newton on the reprojection error was measured worse for faces (docs/estimator.md, "Head
-pose").
-
-Standard errors: the covariance ``σ² (JᵀJ)⁻¹`` of the normal equations of the reprojection
-error at that pose (rotation increment ``exp([δ]_x) R``, scale, translation; ``σ²`` the
-residual variance), propagated to the yaw/pitch/roll of ``R @ frame``, times ``se_factor``, with
-the angles' change under an uncertain depth scale (``depth_sd``: the relative standard deviation of
-the points' depth, which one view cannot determine) and ``se_floor_deg`` added in quadrature (the
-caller's calibration). The affine camera's anisotropy
-``σ₁/σ₂`` (1 for a rigidly turned copy of the points) measures how well a rigid turn explains
-them.
-
-The pose is lifted to a calibrated pinhole camera (depth ``f / s``) so that the points can be
-placed in camera coordinates.
+:func:`head_pose`: the affine least-squares camera rounded to the nearest scaled rotation (H&Z
+Alg. 7.2; closed form, no iteration: docs/estimator.md, "Head pose"), lifted to a calibrated
+pinhole camera at depth ``f / s``; standard errors from the normal equations, an uncertain depth
+scale and a floor (:func:`head_pose`'s parameters); the affine camera's anisotropy ``σ₁/σ₂``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -40,28 +27,15 @@ _DEPTH_STEP = 0.02  # relative, the central differences of the angles in the dep
 _GIMBAL_DEG = 89.0
 
 
-class HeadPose:
-    """A pose: its pinhole camera, the yaw/pitch/roll of the body frame and their standard errors.
+class HeadPose(NamedTuple):
+    """A pose: its pinhole camera (model to camera), the yaw/pitch/roll (degrees) of ``camera.R @
+    frame``, their standard errors (degrees) and the anisotropy ``σ₁/σ₂`` of the affine camera the
+    pose rounds (1: a rigid turn explains the points)."""
 
-    Attributes
-    ----------
-    camera : PinholeCamera
-        Model to camera (``camera.R`` is the model frame's rotation).
-    angles : ndarray (3,)
-        Yaw, pitch, roll in degrees of ``camera.R @ frame``
-        (:func:`candidefit.geometry.rotations.euler_from_rotation`).
-    standard_errors : ndarray (3,)
-        Their standard errors, degrees.
-    anisotropy : float
-        ``σ₁/σ₂`` of the affine camera the pose rounds (1: a rigid face explains the points).
-    """
-
-    __slots__ = ("camera", "angles", "standard_errors", "anisotropy")
-
-    def __init__(self, camera: PinholeCamera, angles: np.ndarray, standard_errors: np.ndarray,
-                 anisotropy: float) -> None:
-        self.camera, self.angles, self.standard_errors = camera, angles, standard_errors
-        self.anisotropy = anisotropy
+    camera: PinholeCamera
+    angles: np.ndarray
+    standard_errors: np.ndarray
+    anisotropy: float
 
 
 def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
@@ -135,21 +109,11 @@ def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rotations (..., 3, 3) whose first two rows are the orthonormal rows nearest to 2 × 3
-    matrices ``M`` (..., 2, 3), and ``M``'s singular values (..., 2): the polar factor
-    ``(M Mᵀ)^(-1/2) M`` (= ``U Vᵀ`` of the SVD), the third row the first two's cross product;
-    closed form, vectorised."""
-    G = M @ M.swapaxes(-1, -2)
-    g00, g01, g11 = G[..., 0, 0], G[..., 0, 1], G[..., 1, 1]
-    half = np.sqrt(((g00 - g11) / 2) ** 2 + g01**2)
-    sv = np.sqrt(np.maximum(np.stack([(g00 + g11) / 2 + half, (g00 + g11) / 2 - half], -1), 0.0))
-    root_det = sv[..., 0] * sv[..., 1]
-    a, c = g00 + root_det, g11 + root_det  # sqrt(G) = [[a, g01], [g01, c]] / sqrt(tr G + 2 √det)
-    scale = np.sqrt(g00 + g11 + 2 * root_det) / (a * c - g01**2)
-    u, v = scale[..., None] * (c[..., None] * M[..., 0, :] - g01[..., None] * M[..., 1, :]), \
-        scale[..., None] * (a[..., None] * M[..., 1, :] - g01[..., None] * M[..., 0, :])
-    w = np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1], u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
-                  u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], -1)
-    return np.stack([u, v, w], -2), sv
+    matrices ``M`` (..., 2, 3) (``U Vᵀ`` of their SVDs, the third row the cross product), and
+    ``M``'s singular values (..., 2); one stacked SVD."""
+    U, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    R2 = U @ Vt
+    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
@@ -177,8 +141,10 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     frame : ndarray (3, 3), optional
         The body frame whose angles are reported, in model coordinates (default: the model's).
     se_factor, se_floor_deg, depth_sd : float
-        The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``,
-        ``∂θ/∂k`` the angles' change per relative change ``k`` of the points' depth.
+        The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
+        ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
+        translation; ``σ²`` the residual variance), ``∂θ/∂k`` the angles' change per relative
+        change ``k`` of the points' depth (which one view cannot determine).
 
     Returns
     -------
