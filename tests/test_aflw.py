@@ -209,6 +209,23 @@ def test_pose_metrics_mae_bins_bias_and_over_10():
     assert m["ms_per_face"] == pytest.approx(1.0)
 
 
+def test_pose_metrics_se_coverage_and_warned_counts():
+    """se_coverage counts the faces whose head-angle error is within 1.96 SE; warned counts
+    pose_unreliable among the faces off by > 10° and among the others; baselines have neither."""
+    from dataclasses import replace
+
+    from candidefit.evaluation.aflw import pose_metrics
+
+    recs = [replace(_rec(0.0, (1.0, 0.0, 0.0)), se=(1.0, 1.0, 1.0), warned=False),   # yaw inside
+            replace(_rec(0.0, (3.0, 0.0, 0.0)), se=(1.0, 1.0, 1.0), warned=True),    # yaw outside
+            replace(_rec(0.0, (0.0, 15.0, 0.0)), se=(1.0, 10.0, 1.0), warned=True),  # pitch inside, off by 15
+            replace(_rec(0.0, (0.0, 0.0, 12.0)), se=(1.0, 1.0, 2.0), warned=False)]  # roll outside, off by 12
+    m = pose_metrics(recs)
+    assert m["se_coverage"] == pytest.approx({"yaw": 0.75, "pitch": 1.0, "roll": 0.75})
+    assert m["warned"] == {"over_10deg": 1, "over_10deg_faces": 2, "good": 1, "good_faces": 2}
+    assert "se_coverage" not in pose_metrics([_rec(0.0, (1.0, 0.0, 0.0))])
+
+
 @pytest.mark.parametrize("missing, left_out", [("eos", {"eos", "solvepnp"}), ("cv2", {"solvepnp"})])
 def test_a_missing_extra_leaves_its_baseline_out_with_one_line_naming_the_extra(monkeypatch, missing, left_out):
     import importlib.util
@@ -290,13 +307,20 @@ def test_cli_json_has_the_keys(tmp_path):
     assert json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8")) == out
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"report.md", "results.json", "records.csv",
                                                              "geodesic.png", "yaw_bins.png", "pitch_error.png"}
-    assert "| DLT-S-lambda |" in (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    report = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
+    assert "| DLT-S-lambda |" in report and "| DLT-S-lambda | pt3d68 |" in report  # the standard errors' table
+    header = (tmp_path / "out" / "records.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    assert header[-3:] == ["se_yaw", "se_pitch", "se_roll"] and "warned" in header
     assert out["faces"] == 3 and out["landmarks"] == ["pt3d68", "reannotated"]
     for s in out["landmarks"]:
         block = out["sets"][s]
         for m in [block["methods"]["DLT-S-lambda"], block["methods"]["A6-WP"], *block["baselines"].values()]:
             assert set(KEYS) <= set(m)
             assert set(m["bins"]) == {"0-30", "30-60", "60-90"}
+        dlt = block["methods"]["DLT-S-lambda"]
+        assert set(dlt["se_coverage"]) == {"yaw", "pitch", "roll"}
+        assert dlt["warned"]["over_10deg_faces"] + dlt["warned"]["good_faces"] == 3
+        assert all("se_coverage" not in m for m in block["baselines"].values())
         assert set(block["baselines"]) <= {"eos", "solvepnp"}
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, InputError
 from candidefit.fit.checks import FitWarning, focal_bounds, numeric_warnings, pose_checks
-from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
+from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
 from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, WeakPerspectiveCamera, camera_class
 from candidefit.geometry.cameras.base import _points, _readonly, _unchecked
 from candidefit.geometry.estimation import estimate_projective_dlt
@@ -217,7 +217,7 @@ def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, s
     try:
         with numeric_warnings(numeric):
             pose = scaled_orthographic_pose(X, x, f, pp, frame=R_HEAD, se_factor=SE_INFLATION,
-                                            se_floor_deg=SE_FLOOR_DEG)
+                                            se_floor_deg=SE_FLOOR_DEG, depth_sd=DEPTH_SD)
     except (CandidefitError, np.linalg.LinAlgError) as exc:  # degenerate: no pose; the fit stands
         depth = float(np.ptp(X[:, 2])) if len(X) else 0.0
         return None, (f"no scaled-orthographic pose fits the {len(X)} rigid model points (depth extent "

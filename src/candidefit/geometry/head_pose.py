@@ -1,62 +1,41 @@
-"""The pose of rigid 3D points seen by a scaled orthographic camera, with standard errors and a
-measure of how rigidly they fit.
+"""The pose of rigid 3D points seen by a scaled orthographic camera ``x ≈ s·R[:2]·X + t``, with
+standard errors and a measure of how rigidly they fit.
 
-:func:`head_pose` reads the pose of 3D points seen at pixels ``x ≈ s·R[:2]·X + t`` (scaled
-orthographic, the camera model of the usual head-pose ground truth, e.g. AFLW2000-3D): the
-closed form of :func:`candidefit.geometry.estimation.estimate_weak_perspective` (the affine
-least-squares camera, rounded to the nearest scaled rotation). No iteration: polishing it by
-Gauss–Newton on the reprojection error was measured worse for faces (docs/estimator.md, "Head
-pose").
-
-Standard errors: the covariance ``σ² (JᵀJ)⁻¹`` of the normal equations of the reprojection
-error at that pose (rotation increment ``exp([δ]_x) R``, scale, translation; ``σ²`` the
-residual variance), propagated to the yaw/pitch/roll of ``R @ frame``, times ``se_factor``, with
-``se_floor_deg`` added in quadrature (the caller's calibration). The affine camera's anisotropy
-``σ₁/σ₂`` (1 for a rigidly turned copy of the points) measures how well a rigid turn explains
-them.
-
-The pose is lifted to a calibrated pinhole camera (depth ``f / s``) so that the points can be
-placed in camera coordinates.
+:func:`head_pose`: the affine least-squares camera rounded to the nearest scaled rotation (H&Z
+Alg. 7.2; closed form, no iteration: docs/estimator.md, "Head pose"), lifted to a calibrated
+pinhole camera at depth ``f / s``; standard errors from the normal equations, an uncertain depth
+scale and a floor (:func:`head_pose`'s parameters); the affine camera's anisotropy ``σ₁/σ₂``.
 """
 
 from __future__ import annotations
+
+import math
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread, weak_perspective_affine
+from candidefit.geometry.estimation import _check_spread
 from candidefit.geometry.rotations import euler_from_rotation, skew
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
 
 _EULER_STEP = 1e-6  # radians, the central differences of the Euler angles
+_DEPTH_STEP = 0.02  # relative, the central differences of the angles in the depth scale
 _GIMBAL_DEG = 89.0
 
 
-class HeadPose:
-    """A pose: its pinhole camera, the yaw/pitch/roll of the body frame and their standard errors.
+class HeadPose(NamedTuple):
+    """A pose: its pinhole camera (model to camera), the yaw/pitch/roll (degrees) of ``camera.R @
+    frame``, their standard errors (degrees) and the anisotropy ``σ₁/σ₂`` of the affine camera the
+    pose rounds (1: a rigid turn explains the points)."""
 
-    Attributes
-    ----------
-    camera : PinholeCamera
-        Model to camera (``camera.R`` is the model frame's rotation).
-    angles : ndarray (3,)
-        Yaw, pitch, roll in degrees of ``camera.R @ frame``
-        (:func:`candidefit.geometry.rotations.euler_from_rotation`).
-    standard_errors : ndarray (3,)
-        Their standard errors, degrees.
-    anisotropy : float
-        ``σ₁/σ₂`` of the affine camera the pose rounds (1: a rigid face explains the points).
-    """
-
-    __slots__ = ("camera", "angles", "standard_errors", "anisotropy")
-
-    def __init__(self, camera: PinholeCamera, angles: np.ndarray, standard_errors: np.ndarray,
-                 anisotropy: float) -> None:
-        self.camera, self.angles, self.standard_errors = camera, angles, standard_errors
-        self.anisotropy = anisotropy
+    camera: PinholeCamera
+    angles: np.ndarray
+    standard_errors: np.ndarray
+    anisotropy: float
 
 
 def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
@@ -72,8 +51,17 @@ def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
 
 def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Yaw, pitch, roll (degrees) of ``R @ frame``: a body frame given in model coordinates, seen
-    through the model-to-camera rotation ``R``."""
-    return np.array(euler_from_rotation(np.asarray(R) @ frame))
+    through the model-to-camera rotation ``R`` (the closed form of :func:`_yaw_pitch_roll`, the
+    general conversion near gimbal lock).
+
+    >>> frame_angles(np.diag([1.0, -1.0, -1.0]), np.eye(3)) + 0.0  # the camera's frontal view
+    array([0., 0., 0.])
+    """
+    RH = np.asarray(R, dtype=float) @ frame
+    ang = _yaw_pitch_roll(RH)
+    if abs(ang[1]) > _GIMBAL_DEG:
+        return np.array(euler_from_rotation(RH))
+    return ang
 
 
 def _residuals(R: np.ndarray, s: float, t: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -94,21 +82,53 @@ def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
 
 #: first-order rotation increments ``I + [±h e_i]_x`` (their second-order terms cancel in central differences)
 _STEPS = np.eye(3) + skew(np.vstack([_EULER_STEP * np.eye(3), -_EULER_STEP * np.eye(3)]))
+#: the affine camera of the points, and of the points with their depth scaled by ``1 ± h``
+_DEPTH_SCALES = np.array([[[1.0, 1.0, 1.0]], [[1.0, 1.0, 1.0 + _DEPTH_STEP]], [[1.0, 1.0, 1.0 - _DEPTH_STEP]]])
 
 
-def _angles_and_jacobian(R: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`frame_angles` (3,) and ``d (yaw, pitch, roll) / d δ`` (3, 3) at ``exp([δ]_x) R``,
-    degrees per radian, by central differences (one vectorised Euler conversion)."""
-    RH = R @ frame
-    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH]))  # (7, 3)
-    J = ((ang[1:4] - ang[4:7] + 180.0) % 360.0 - 180.0).T / (2 * _EULER_STEP)
+def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`frame_angles` (3,) of ``Rs[0]``, ``d (yaw, pitch, roll) / d δ`` (3, 3) at
+    ``exp([δ]_x) Rs[0]`` (degrees per radian) and ``d (yaw, pitch, roll) / d k`` (3,) of the depth
+    scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``), by central differences (one vectorised
+    Euler conversion)."""
+    RH = Rs[0] @ frame
+    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
+    diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
+    J, dk = diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
     if abs(ang[0, 1]) > _GIMBAL_DEG:  # the closed form loses roll near ±90° pitch: the general one
-        return frame_angles(R, frame), J
-    return ang[0], J
+        return frame_angles(Rs[0], frame), J, dk
+    return ang[0], J, dk
+
+
+def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2): ``M`` (2, 3), ``X̄``, ``x̄``."""
+    Xm, xm = X.mean(axis=0), x.mean(axis=0)
+    Xc = X - Xm
+    return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
+
+
+def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations (..., 3, 3) whose first two rows are the orthonormal rows nearest to 2 × 3
+    matrices ``M`` (..., 2, 3) (``U Vᵀ`` of their SVDs, the third row the cross product), and
+    ``M``'s singular values (..., 2); one stacked SVD."""
+    U, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    R2 = U @ Vt
+    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
+
+
+def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
+    """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
+    r = _residuals(Rs[0], s, t, X, x).ravel()
+    J = _jacobian(Rs[0], s, X)
+    cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
+    angles, A, dk = _angles_and_jacobians(Rs, frame)
+    var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
+    return angles, np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
-              frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0) -> HeadPose:
+              frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0,
+              depth_sd: float = 0.0) -> HeadPose:
     """The scaled-orthographic pose of rigid points ``X`` (N, 3) seen at ``x`` (N, 2).
 
     Parameters
@@ -120,8 +140,11 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     principal_point : (float, float)
     frame : ndarray (3, 3), optional
         The body frame whose angles are reported, in model coordinates (default: the model's).
-    se_factor, se_floor_deg : float
-        The standard errors are ``sqrt((se_factor · σ_NE)² + se_floor_deg²)``.
+    se_factor, se_floor_deg, depth_sd : float
+        The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
+        ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
+        translation; ``σ²`` the residual variance), ``∂θ/∂k`` the angles' change per relative
+        change ``k`` of the points' depth (which one view cannot determine).
 
     Returns
     -------
@@ -131,6 +154,15 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     ------
     InputError
         Fewer than 4 points, coplanar 3D points or collinear image points.
+
+    Examples
+    --------
+    A frontal view (image y down) at 100 px per model unit: no turn, depth ``f / s`` = 5.
+
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
+    >>> pose = head_pose(X, 100 * X[:, :2] * [1, -1] + [320, 240], 500.0, (319.5, 239.5))
+    >>> pose.angles.round(6) + 0.0, round(float(pose.camera.t[2]), 6)
+    (array([0., 0., 0.]), 5.0)
     """
     X = np.asarray(X, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -139,13 +171,13 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
     _check_spread(X, None, what, 3)
     _check_spread(x, None, what, 2)
-    R, s, t, aniso = weak_perspective_affine(X, x, None)
-    r = _residuals(R, s, t, X, x).ravel()
-    J = _jacobian(R, s, X)
-    cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
-    angles, A = _angles_and_jacobian(R, np.eye(3) if frame is None else np.asarray(frame, dtype=float))
-    var = np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0)
-    se = np.sqrt(se_factor**2 * var + se_floor_deg**2)
+    M, Xm, xm = _affine_camera(X, x)
+    Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
+    R, s = Rs[0], float(sv[0].mean())
+    aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
+    t = xm - s * R[:2] @ Xm
+    frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
+    angles, se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
     c = np.asarray(principal_point, dtype=float)
     rvec = Rotation.from_matrix(R).as_rotvec()  # R is orthonormal by construction
     camera = PinholeCamera(rvec, np.array([*(t - c) / s, focal_length / s]),
