@@ -31,6 +31,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 
 if TYPE_CHECKING:
+    from candidefit.fit.person import PersonFit
     from candidefit.util.workers import WorkerPool
 
 __all__ = [
@@ -381,6 +382,18 @@ class Fitter:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
+
+    def fit_person(self, items: Iterable) -> PersonFit:
+        """Fit several images of one person with one shared shape, a pose and expression per
+        image (Eq. 10 summed over the images; :func:`candidefit.fit.person.fit_person`).
+
+        ``items``: :class:`~candidefit.fit.person.PersonView` objects, ``(landmarks,
+        image_size[, scheme])`` tuples or landmark arrays. A view that cannot be fitted is left
+        out of the shared shape with a warning naming it; one view gives its ``fit``.
+        """
+        from candidefit.fit.person import fit_person
+
+        return fit_person(self, items)
 
     def fit_many(self, batch: Iterable, jobs: int | None = None) -> list[FitResult]:
         """Fit many faces, in worker processes (one BLAS thread each): the ones this Fitter
