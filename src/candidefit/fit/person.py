@@ -106,12 +106,11 @@ def _as_view(item, k: int) -> PersonView:
 
 def _fitter_for(fitter: Fitter, scheme) -> Fitter:
     """``fitter``, or one of its model and options with another scheme."""
-    if scheme is None:
+    if scheme is None or scheme is fitter.scheme or scheme == fitter.scheme:
         return fitter
     from candidefit.fit.fitter import Fitter
 
-    other = Fitter(fitter.model, scheme, fitter.options)
-    return fitter if other.scheme == fitter.scheme else other
+    return Fitter(fitter.model, scheme, fitter.options)
 
 
 class _ViewTerms:

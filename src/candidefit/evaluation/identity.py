@@ -1,0 +1,196 @@
+"""A shared identity across images (issue 23): synthetic people with a known shape, and the MUCT
+identity transfer (``identity_transfer`` of ``candidefit evaluate --data muct``).
+
+:func:`identity_transfer`: for each MUCT subject and session (the five cameras of one shot, not
+mirrored), each camera in turn is held out; the shape is fitted jointly from the other four
+(:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`), then the held-out view
+is fitted with a shape held (pose and expression free) and its landmark MSE compared for:
+``joint`` (the joint shape), ``mean_shape`` (the model's mean shape, ``s = 0``), ``one_image``
+(one other image's own shape, the mean over the four choices), ``mean_of_four`` (the mean of
+the four single-image shapes) and ``free`` (the view's own fit). The ICC of the joint shapes
+(cameras a–d) over a subject's sessions is given where a subject has several.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from candidefit.evaluation.consistency import intraclass_correlation
+from candidefit.evaluation.muct_data import MUCT_CAMERAS, MUCT_IMAGE_SIZE, MuctFace
+from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
+from candidefit.fit.fitter import Fitter, Fitters
+from candidefit.fit.person import PersonView
+from candidefit.fit.schemes import LandmarkScheme, muct68
+
+__all__ = ["VARIANTS", "synthetic_person", "identity_transfer", "identity_tables"]
+
+#: The held-out view's fits compared (see the module docstring).
+VARIANTS = ("joint", "mean_of_four", "one_image", "mean_shape", "free")
+
+
+def synthetic_person(generator: SyntheticGenerator, seed: int, n: int = 5, units=None):
+    """``(s, views)``: ``n`` views ``(landmarks, image_size)`` of one synthetic face, the shape
+    ``s`` of the first face drawn from ``seed`` (only its shape units ``units``, default all, the
+    others 0) with the expression, pose, camera and noise of each of ``n`` more.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> from candidefit.fit.schemes import get_scheme
+    >>> model = load_model(); scheme = get_scheme("ibug68", model)
+    >>> s, views = synthetic_person(SyntheticGenerator(model, scheme), seed=0, n=3)
+    >>> len(views), views[0][0].shape, s.shape
+    (3, (68, 2), (14,))
+    """
+    model, scheme = generator.model, generator.scheme
+    faces = generator.faces(face_seeds(seed, n + 1))
+    s = np.zeros(model.n_shape_units)
+    keep = list(range(model.n_shape_units)) if units is None else list(units)
+    s[keep] = faces[0].shape[keep]
+    views = []
+    for face in faces[1:]:
+        clean = np.full((scheme.n_points, 2), np.nan)
+        clean[scheme.point_indices] = face.camera.project(scheme.pair_points(model.deform(s, face.animation)))
+        views.append((clean + face.noise_px * face.noise_pattern, face.image_size))
+    return s, views
+
+
+def _shots(faces: Sequence[MuctFace]) -> dict[tuple, dict[str, MuctFace]]:
+    """The not mirrored faces by shot (subject, session, mark), those with all five cameras."""
+    shots: dict[tuple, dict[str, MuctFace]] = defaultdict(dict)
+    for face in faces:
+        if not face.info.mirrored:
+            shots[face.info.shot[:3]][face.info.camera] = face
+    return {k: v for k, v in sorted(shots.items()) if len(v) == len(MUCT_CAMERAS)}
+
+
+def _transfer_rows(fitters: Fitters, by_camera: dict[str, MuctFace], scheme: LandmarkScheme,
+                   held: Sequence[str]) -> tuple[list[dict], dict[str, np.ndarray], int]:
+    """The held-out rows of one shot, the joint shapes by held-out camera, and the views the
+    joint fits left out."""
+    fitter_of: dict[str, Fitter] = {c: fitters.get(f.scheme(scheme)) for c, f in by_camera.items()}
+    own = {c: fitter_of[c].fit(f.landmarks, image_size=MUCT_IMAGE_SIZE) for c, f in by_camera.items()}
+    rows, joints, left_out = [], {}, 0
+    for c in held:
+        others = [o for o in MUCT_CAMERAS if o != c]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            joint = fitter_of[c].fit_person([PersonView(by_camera[o].landmarks, MUCT_IMAGE_SIZE,
+                                                        fitter_of[o].scheme, by_camera[o].name) for o in others])
+        left_out += len(joint.left_out)
+        joints[c] = joint.shape
+
+        def held_mse(shape, c=c) -> float:
+            return fitter_of[c].fit(by_camera[c].landmarks, image_size=MUCT_IMAGE_SIZE, fixed_shape=shape).mse_px2
+
+        shapes = np.array([own[o].shape for o in others])
+        rows.append({"face": by_camera[c].name, "camera": c, "joint": held_mse(joint.shape),
+                     "mean_of_four": held_mse(shapes.mean(axis=0)),
+                     "one_image": float(np.mean([held_mse(x) for x in shapes])),
+                     "mean_shape": held_mse(np.zeros(len(joint.shape))), "free": own[c].mse_px2})
+    return rows, joints, left_out
+
+
+def _summary(rows: list[dict]) -> dict:
+    """Mean MSE of each variant over ``rows``, the faces, and the targets' bound."""
+    out = {v: float(np.mean([r[v] for r in rows])) for v in VARIANTS}
+    out["faces"] = len(rows)
+    out["bound"] = out["free"] + 0.25 * (out["mean_shape"] - out["free"])
+    out["gap_closed"] = (out["mean_shape"] - out["joint"]) / (out["mean_shape"] - out["free"])
+    return out
+
+
+def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None, held: Sequence[str] = MUCT_CAMERAS,
+                      progress: Callable[[int, int], None] | None = None) -> dict:
+    """The MUCT identity transfer (module docstring) over ``faces``.
+
+    Parameters
+    ----------
+    faces : sequence of MuctFace
+        E.g. ``read_muct().faces``; only the shots with all five cameras, not mirrored, count.
+    fitters : Fitters, optional
+        The Fitters of the fits (default options, scheme ``muct68`` restricted per face).
+    held : sequence of str
+        The cameras held out in turn.
+    progress : callable, optional
+        ``progress(done, total)`` after each shot.
+
+    Returns
+    -------
+    dict
+        ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
+        ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape
+        within a quarter of the gap between the mean shape and the free fit, and better than
+        the mean of four), ``icc`` (joint shapes of cameras a–d and single camera-a shapes over
+        a subject's sessions), ``shots``, ``left_out`` (views the joint fits left out).
+    """
+    fitters = fitters or Fitters()
+    scheme = muct68()
+    shots = _shots(faces)
+    rows: list[dict] = []
+    icc_rows: list[tuple[int, np.ndarray, np.ndarray]] = []
+    left_out = 0
+    for i, ((subject, _, _), by_camera) in enumerate(shots.items()):
+        shot_rows, joints, n_out = _transfer_rows(fitters, by_camera, scheme, held)
+        rows += shot_rows
+        left_out += n_out
+        if "e" in joints:
+            single = fitters.get(by_camera["a"].scheme(scheme)).fit(by_camera["a"].landmarks,
+                                                                   image_size=MUCT_IMAGE_SIZE).shape
+            icc_rows.append((subject, joints["e"], single))
+        if progress is not None:
+            progress(i + 1, len(shots))
+    per_camera = {c: _summary([r for r in rows if r["camera"] == c]) for c in held}
+    out = {"shots": len(shots), "left_out": left_out, "per_camera": per_camera,
+           "overall": _summary(rows) if rows else {}, "icc": _icc(icc_rows)}
+    if "e" in per_camera:
+        e = per_camera["e"]
+        out["targets"] = {"joint_within_quarter_gap": bool(e["joint"] <= e["bound"]),
+                          "joint_below_mean_of_four": bool(e["joint"] < e["mean_of_four"])}
+    return out
+
+
+def _icc(rows: list[tuple[int, np.ndarray, np.ndarray]]) -> dict:
+    """Mean ICC over the shape units of the joint and the single camera-a shapes, subjects as
+    groups (only subjects with several sessions count)."""
+    if not rows:
+        return {"joint": None, "single_a": None, "subjects": 0}
+    subjects = np.array([r[0] for r in rows])
+    out: dict = {}
+    for name, k in (("joint", 1), ("single_a", 2)):
+        S = np.array([r[k] for r in rows])
+        iccs = [icc for j in range(S.shape[1]) if np.ptp(S[:, j]) > 0
+                for icc in [intraclass_correlation(S[:, j], subjects)[0]] if icc is not None]
+        out[name] = float(np.mean(iccs)) if iccs else None
+    _, counts = np.unique(subjects, return_counts=True)
+    out["subjects"] = int(np.sum(counts >= 2))
+    return out
+
+
+def identity_tables(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """The identity-transfer table: mean MSE px² of the held-out view per camera and overall."""
+    headers = ["held-out camera", "faces", *VARIANTS, "bound (free + ¼ gap)", "gap closed"]
+    rows = []
+    for name, s in [*summary["per_camera"].items(), ("all", summary["overall"])]:
+        rows.append([name, str(s["faces"]), *(f"{s[v]:.3g}" for v in VARIANTS), f"{s['bound']:.3g}",
+                     f"{100 * s['gap_closed']:.0f}%"])
+    return headers, rows
+
+
+def muct_identity(config, model=None) -> dict:
+    """:func:`identity_transfer` of the faces of a MUCT evaluation (``config``: its validated
+    :class:`~candidefit.evaluation.protocol.EvaluationConfig`: the file, subset and face count),
+    fitted with the default options; its ``wall_time_s`` added."""
+    import time
+
+    from candidefit.evaluation.muct_data import read_muct, select_faces
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the evaluation has reported the file's skipped rows
+        data = read_muct(config.muct)
+    out = identity_transfer(select_faces(data.faces, config.subset, config.faces), Fitters(model))
+    out["wall_time_s"] = time.perf_counter() - t0
+    return out

@@ -1,0 +1,112 @@
+"""Fitter.fit_person (issue 23): one shared shape over several images of one person."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from candidefit.errors import InputError
+from candidefit.evaluation.identity import synthetic_person
+from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator
+from candidefit.fit.fitter import Fitter
+from candidefit.fit.person import PersonView
+from candidefit.fit.schemes import get_scheme
+
+
+@pytest.fixture(scope="module")
+def ibug(model):
+    return get_scheme("ibug68", model)
+
+
+@pytest.fixture(scope="module")
+def fitter(model, ibug):
+    return Fitter(model, ibug, contour="fixed")
+
+
+@pytest.fixture(scope="module")
+def generator(model, ibug):
+    return SyntheticGenerator(model, ibug, SyntheticConfig(jaw="vertices"))
+
+
+def shape_error(model, s_true, s) -> float:
+    """Mean squared vertex distance (model units²) of the neutral meshes ``v̄ + S·s``."""
+    used = model.used_vertices
+    d = model.deform(s)[used] - model.deform(s_true)[used]
+    return float(np.mean(np.sum(d * d, axis=1)))
+
+
+def test_the_joint_shape_of_five_views_halves_the_single_view_vertex_error(model, ibug, fitter, generator):
+    estimable = fitter.fit(synthetic_person(generator, 0)[1][0][0]).parameters.estimated_shape
+    ratios, z = [], []
+    for seed in range(8):
+        s_true, views = synthetic_person(generator, seed, units=estimable)
+        joint = fitter.fit_person(views)
+        single = np.mean([shape_error(model, s_true, fitter.fit(lm, image_size=size).shape) for lm, size in views])
+        ratios.append(shape_error(model, s_true, joint.shape) / single)
+        assert len(joint.results) == 5 and not joint.left_out
+        for r in joint.results:  # every view fitted with the shared shape held
+            assert r is not None and np.array_equal(r.shape, joint.shape) and r.mse_px2 < 10.0
+        se = joint.shape_se[list(estimable)]
+        assert np.all(np.isfinite(se)) and np.all(se > 0)
+        z.append(np.abs(joint.shape - s_true)[list(estimable)] / se)
+    # measured: 0.457 (the mean of the single-view shapes: 0.518)
+    assert np.mean(ratios) <= 0.5
+    assert np.isnan(joint.shape_se[[u for u in range(14) if u not in estimable]]).all()
+
+
+def test_one_view_gives_the_fit_itself(model, ibug, fitter, generator):
+    _, views = synthetic_person(generator, 3, n=1)
+    (landmarks, size), = views
+    one = fitter.fit_person([PersonView(landmarks, size, name="only")])
+    alone = fitter.fit(landmarks, image_size=size)
+    r = one.results[0]
+    assert one.names == ("only",) and one.used == ("only",)
+    assert np.array_equal(r.shape, alone.shape) and np.array_equal(r.animation, alone.animation)
+    assert np.array_equal(r.camera.matrix, alone.camera.matrix) and r.mse_px2 == alone.mse_px2
+    assert np.array_equal(one.shape, alone.shape)
+
+
+def test_a_bad_view_is_left_out_and_named(model, ibug, fitter, generator):
+    s_true, views = synthetic_person(generator, 1, n=5)
+    rng = np.random.default_rng(0)
+    idx = ibug.point_indices
+    scrambled = views[2][0].copy()
+    scrambled[idx] = scrambled[rng.permutation(idx)]  # not a face: the points shuffled
+    items = [PersonView(lm, size, name=f"img{k}.jpg") for k, (lm, size) in enumerate(views)]
+    items[2] = PersonView(scrambled, views[2][1], name="img2.jpg")
+    items.append(PersonView(np.zeros((3, 2)), (640, 480), name="short.jpg"))  # bad input
+    with pytest.warns(UserWarning) as record:
+        joint = fitter.fit_person(items)
+    messages = [str(w.message) for w in record]
+    assert "img2.jpg left out of the shared shape: large_reprojection_error, camera_degenerate" in messages
+    assert any(m.startswith("short.jpg left out of the shared shape: bad input: 3 landmarks given")
+               for m in messages)
+    assert set(joint.left_out) == {"img2.jpg", "short.jpg"}
+    assert joint.used == ("img0.jpg", "img1.jpg", "img3.jpg", "img4.jpg")
+    assert joint.results[5] is None
+    assert "large_reprojection_error" in joint.results[2].warning_codes  # its own fit, reported
+    clean = fitter.fit_person([items[k] for k in (0, 1, 3, 4)])
+    assert np.array_equal(joint.shape, clean.shape)  # the bad view did not touch the shape
+
+
+def test_views_of_different_sizes_and_schemes(model, ibug, fitter, generator):
+    s_true, views = synthetic_person(generator, 2, n=3)
+    ibug49 = get_scheme("ibug49", model)
+    lm49 = views[1][0][[i for i in range(17, 68) if i not in (60, 64)]]  # ibug49: the inner points
+    small = (views[2][0] * 0.5, (320, 240))  # the same face in an image half the size
+    joint = fitter.fit_person([views[0], PersonView(lm49, views[1][1], scheme=ibug49), small])
+    assert not joint.left_out and len(joint.results) == 3
+    assert joint.results[1].mesh.landmarks.shape == (ibug49.point_indices.size, 2)
+    assert joint.results[2].image_size == (320, 240)
+    assert all(np.array_equal(r.shape, joint.shape) for r in joint.results)
+
+
+def test_no_usable_view_is_an_input_error(fitter):
+    with pytest.raises(InputError, match="items must hold at least one view"):
+        fitter.fit_person([])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(InputError, match="no view could be fitted: view 0: bad input"):
+            fitter.fit_person([np.zeros((3, 2))])
