@@ -110,3 +110,40 @@ def test_no_usable_view_is_an_input_error(fitter):
         warnings.simplefilter("ignore")
         with pytest.raises(InputError, match="no view could be fitted: view 0: bad input"):
             fitter.fit_person([np.zeros((3, 2))])
+
+
+# ------------------------------------------------------------------------------------------
+# The MUCT identity transfer (evaluation/identity.py)
+# ------------------------------------------------------------------------------------------
+
+def test_identity_transfer_on_three_muct_shots(shared_dir):
+    from candidefit.evaluation.identity import VARIANTS, _shots, identity_tables, identity_transfer
+    from candidefit.evaluation.muct_data import read_muct
+
+    path = shared_dir / "muct" / "muct68.csv"
+    if not path.is_file():
+        pytest.skip(f"MUCT landmarks {path} not found")
+    shots = _shots(read_muct(path).faces)
+    faces = [f for key in list(shots)[:3] for f in shots[key].values()]
+    mirrored = [f for f in read_muct(path).faces if f.info.mirrored][:5]  # not counted
+    faces += [f for f in read_muct(path).faces if f.info.camera == "a"][-1:]  # a shot of one camera
+    out = identity_transfer(faces + mirrored, held=("d", "e"))
+    assert out["shots"] == 3 and out["left_out"] == 0 and set(out["per_camera"]) == {"d", "e"}
+    e = out["per_camera"]["e"]
+    assert e["faces"] == 3 and out["overall"]["faces"] == 6
+    assert e["bound"] == pytest.approx(e["free"] + 0.25 * (e["mean_shape"] - e["free"]))
+    assert all(0.5 < e[v] < 30 for v in VARIANTS) and e["free"] < e["mean_shape"]
+    assert set(out["targets"]) == {"joint_within_quarter_gap", "joint_below_mean_of_four"}
+    (headers, rows), (_, icc_rows) = identity_tables(out).values()
+    assert headers[:3] == ["held-out camera", "faces", "joint"] and [r[0] for r in rows] == ["d", "e", "all"]
+    subjects = [key[0] for key in list(shots)[:3]]
+    assert out["icc"]["subjects"] == sum(subjects.count(x) >= 2 for x in set(subjects))
+    assert [r[0] for r in icc_rows] == ["joint, cameras a–d", "single image, camera a"]
+
+
+def test_identity_transfer_without_whole_shots_is_empty():
+    from candidefit.evaluation.identity import identity_transfer
+
+    out = identity_transfer([])
+    assert out["shots"] == 0 and out["per_camera"] == {} and out["overall"] == {} and "targets" not in out
+    assert out["icc"] == {"joint": None, "single_a": None, "subjects": 0}

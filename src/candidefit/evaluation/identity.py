@@ -142,7 +142,7 @@ def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None,
             icc_rows.append((subject, joints["e"], single))
         if progress is not None:
             progress(i + 1, len(shots))
-    per_camera = {c: _summary([r for r in rows if r["camera"] == c]) for c in held}
+    per_camera = {c: _summary(rs) for c in held if (rs := [r for r in rows if r["camera"] == c])}
     out = {"shots": len(shots), "left_out": left_out, "per_camera": per_camera,
            "overall": _summary(rows) if rows else {}, "icc": _icc(icc_rows)}
     if "e" in per_camera:
@@ -169,14 +169,21 @@ def _icc(rows: list[tuple[int, np.ndarray, np.ndarray]]) -> dict:
     return out
 
 
-def identity_tables(summary: dict) -> tuple[list[str], list[list[str]]]:
-    """The identity-transfer table: mean MSE px² of the held-out view per camera and overall."""
+def identity_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """The identity-transfer tables by title: the held-out view's mean MSE px² per camera and
+    overall; the ICC of the shapes over a subject's sessions."""
+    title = "identity transfer: the held-out view's MSE px² with a shape held (issue 23)"
     headers = ["held-out camera", "faces", *VARIANTS, "bound (free + ¼ gap)", "gap closed"]
-    rows = []
-    for name, s in [*summary["per_camera"].items(), ("all", summary["overall"])]:
-        rows.append([name, str(s["faces"]), *(f"{s[v]:.3g}" for v in VARIANTS), f"{s['bound']:.3g}",
-                     f"{100 * s['gap_closed']:.0f}%"])
-    return headers, rows
+    rows = [[name, str(s["faces"]), *(f"{s[v]:.3g}" for v in VARIANTS), f"{s['bound']:.3g}",
+             f"{100 * s['gap_closed']:.0f}%"]
+            for name, s in [*summary["per_camera"].items(), ("all", summary["overall"])]]
+    icc = summary["icc"]
+    shown = ["–" if icc[k] is None else f"{icc[k]:.3f}" for k in ("joint", "single_a")]
+    return {title: (headers, rows),
+            "identity transfer: ICC of the shapes over a subject's sessions": (
+                ["shape", "mean ICC over the shape units", "subjects with several sessions"],
+                [["joint, cameras a–d", shown[0], str(icc["subjects"])],
+                 ["single image, camera a", shown[1], str(icc["subjects"])]])}
 
 
 def muct_identity(config, model=None) -> dict:

@@ -682,9 +682,11 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
+        from candidefit.evaluation.identity import muct_identity
         from candidefit.evaluation.muct import summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
+        summary["identity_transfer"] = muct_identity(config, model)  # issue 23
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_

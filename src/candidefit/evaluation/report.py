@@ -516,6 +516,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             rows.append([k, show(k, t["value"]), show(k, t["bound"]),
                          "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
         out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
+    if (it := summary.get("identity_transfer")) and it.get("overall"):
+        from candidefit.evaluation.identity import identity_tables
+
+        out.update(identity_tables(it))
     return out
 
 
