@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -147,3 +148,38 @@ def test_identity_transfer_without_whole_shots_is_empty():
     out = identity_transfer([])
     assert out["shots"] == 0 and out["per_camera"] == {} and out["overall"] == {} and "targets" not in out
     assert out["icc"] == {"joint": None, "single_a": None, "subjects": 0}
+
+
+# ------------------------------------------------------------------------------------------
+# candidefit fit IMAGE... --same-person
+# ------------------------------------------------------------------------------------------
+
+def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, capsys):
+    import json
+
+    from candidefit.cli.app import main
+
+    photos = [shared_dir / "images" / n for n in ("einstein.jpg", "obama.jpg")]
+    if not all(p.is_file() for p in photos):
+        pytest.skip("the shared photos are not there")
+    assert main(["fit", *map(str, photos), "--same-person", "--json", "-o", str(tmp_path)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    person = d["same_person"]
+    assert person["photos"] == 2 and person["used"] == [str(p) for p in photos] and person["left_out"] == {}
+    assert len(person["shape"]) == 14 and sum(x is None for x in person["shape_se"]) == 1  # the unit ibug68 lacks
+    for entry in d["images"]:
+        assert len(entry["faces"]) == 1 and (tmp_path / Path(entry["image"]).stem).with_suffix(".json").is_file()
+        assert list(entry["faces"][0]["shape"].values()) == pytest.approx(person["shape"], abs=1e-12)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--all-faces"], "--same-person fits one face per photo (the picked one), not --all-faces"),
+    (["--landmarks", "x.pts", "--image-size", "640", "480"], "--same-person needs photos (IMAGE...), not --landmarks"),
+])
+def test_cli_same_person_refuses_what_it_cannot_use(shared_dir, tmp_path, capsys, extra, message):
+    from candidefit.cli.app import main
+
+    args = [] if "--landmarks" in extra else [str(shared_dir / "images" / "einstein.jpg")]
+    assert main(["fit", *args, "--same-person", *extra, "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"candidefit: error: {message}"]
+    assert not any(tmp_path.iterdir())

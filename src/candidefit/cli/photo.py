@@ -167,13 +167,15 @@ class _Tally:
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
+        self.extra: dict = {}  # more keys of the JSON object (fit --same-person)
         self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
         """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
         ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
         if json_out:
-            _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries})
+            _print_json(self.entries[0] if len(self.entries) == 1 and not self.extra
+                        else {key: self.entries, **self.extra})
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
@@ -227,6 +229,10 @@ def fit(
         show_default=False,
     ),
     scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of --landmarks: {SCHEMES} or a CSV file."),
+    same_person: bool = typer.Option(
+        False, "--same-person",
+        help="Every photo shows one person: fit one shared shape from all photos, then each photo with it held.",
+    ),
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,
@@ -238,7 +244,7 @@ def fit(
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
 
     \b
-    candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
+    candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
     from candidefit.model.lookup import load_model
@@ -246,6 +252,10 @@ def fit(
 
     _check_mesh_frame(mesh_frame)
     images = _fit_photos(images, image, image_size, landmarks)
+    if same_person:
+        from candidefit.cli.person import check_same_person
+
+        check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input
     options = fitting.options()
     m = load_model(model)
@@ -261,6 +271,13 @@ def fit(
                   write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame})
     inputs: list = images if images else [None]
     note_cold_kernels()
+    if same_person:
+        from candidefit.cli.person import shared_shape
+
+        job.extra["same_person"] = person = shared_shape(images, job.detector, job.fit_kw)
+        job.fit_kw["fixed_shape"] = None if person is None else person["shape"]
+        if person is not None and not json_out:
+            _echo(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     names = output_names([Path(p if p is not None else landmarks or "landmarks").stem for p in inputs])
     for path, (name, note) in zip(inputs, names, strict=True):  # one iteration per photo
