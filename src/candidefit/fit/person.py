@@ -92,7 +92,11 @@ class PersonFit:
 
     @property
     def used(self) -> tuple[str, ...]:
-        """The names of the views the shared shape was estimated from."""
+        """The names of the views the shared shape was estimated from.
+
+        >>> PersonFit(np.zeros(14), np.zeros(14), (None, None), ("a.jpg", "b.jpg"), {"b.jpg": "bad input"}).used
+        ('a.jpg',)
+        """
         return tuple(n for n in self.names if n not in self.left_out)
 
 
@@ -293,6 +297,19 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     -----
     UserWarning
         Once per view left out of the shared shape, naming it and why.
+
+    Examples
+    --------
+    >>> from candidefit.evaluation.identity import synthetic_person
+    >>> from candidefit.evaluation.synthetic import SyntheticGenerator
+    >>> from candidefit.fit.fitter import Fitter
+    >>> fitter = Fitter()
+    >>> s_true, views = synthetic_person(SyntheticGenerator(fitter.model, fitter.scheme), seed=1, n=3)
+    >>> person = fit_person(fitter, views)
+    >>> person.names, len(person.results), person.shape.shape
+    (('view 0', 'view 1', 'view 2'), 3, (14,))
+    >>> all((r.shape == person.shape).all() for r in person.results)
+    True
     """
     views = [_as_view(item, k) for k, item in enumerate(items)]
     if not views:
