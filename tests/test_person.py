@@ -183,3 +183,87 @@ def test_cli_same_person_refuses_what_it_cannot_use(shared_dir, tmp_path, capsys
     assert main(["fit", *args, "--same-person", *extra, "-o", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [f"candidefit: error: {message}"]
     assert not any(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------------------------------
+# track --identity (photo/tracking.py's identity, cli/person.py's parse_identity)
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def clip(shared_dir):
+    path = shared_dir / "videos" / "single_face.mp4"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    pytest.importorskip("dlib")
+    return path
+
+
+@pytest.mark.parametrize("identity, settle, fixed_from", [("joint", 3, 3), ("auto", 2, 6), (None, 3, 3)])
+def test_track_fixes_a_joint_shape_after_its_frames(clip, model, tmp_path, identity, settle, fixed_from):
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.tracking import track_video
+
+    res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model, settle_frames=settle, max_frames=8,
+                      write_video=False, identity=identity)
+    assert [r["shape_fixed"] for r in res.rows] == [False] * fixed_from + [True] * (8 - fixed_from)
+    assert res.shape is not None and res.shape.shape == (14,)
+    if identity == "joint":  # the joint shape of the first three frames, not their median
+        median = np.median([[r[f"shape:{n}"] for n in model.shape_unit_names] for r in res.rows[:3]], axis=0)
+        assert not np.allclose(res.shape, median, atol=1e-6)
+
+
+def test_track_holds_a_given_shape_from_the_first_frame(clip, model, tmp_path):
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.tracking import track_video
+
+    shape = np.linspace(-0.2, 0.2, 14)
+    res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model, max_frames=3, write_video=False,
+                      identity=shape)
+    assert all(r["shape_fixed"] for r in res.rows) and np.array_equal(res.shape, shape)
+    with pytest.raises(InputError, match="identity must be 'joint', 'auto' or 14 finite shape parameters"):
+        track_video(clip, DlibDetector(upsample=0), tmp_path, model=model, max_frames=1, identity="median")
+
+
+def test_parse_identity(model, tmp_path):
+    import json
+
+    from candidefit.cli.person import parse_identity
+
+    assert parse_identity(None, 10, True, model) == (None, 10)
+    assert parse_identity("frames:4", 10, True, model) == ("joint", 4)
+    fit_json = tmp_path / "face.json"
+    fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, range(14), strict=True))}]}))
+    shape, n = parse_identity(str(fit_json), 10, True, model)
+    assert n == 10 and shape.tolist() == list(range(14))
+    person = tmp_path / "person.json"
+    person.write_text(json.dumps({"images": [], "same_person": {"shape": [0.5] * 14}}))
+    assert parse_identity(str(person), 10, True, model)[0].tolist() == [0.5] * 14
+    for value, message in [("frames:0", "--identity frames:N needs a whole number N >= 1, got 'frames:0'"),
+                           (str(tmp_path / "none.json"), "none.json: --identity shape file not found"),
+                           (str(tmp_path), "is a directory, not a --identity shape file")]:
+        with pytest.raises(InputError, match=message):
+            parse_identity(value, 10, True, model)
+    (tmp_path / "text.json").write_text("not json")
+    with pytest.raises(InputError, match="--identity: cannot read a shape from it: Expecting value"):
+        parse_identity(str(tmp_path / "text.json"), 10, True, model)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(InputError, match="no 14 shape parameters in it"):
+        parse_identity(str(tmp_path / "bad.json"), 10, True, model)
+    with pytest.raises(InputError, match="--identity holds one shape: drop --no-share-shape"):
+        parse_identity("auto", 10, False, model)
+
+
+def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_path, capsys):
+    import json
+
+    from candidefit.cli.app import main
+
+    photo = shared_dir / "images" / "obama.jpg"
+    assert main(["fit", str(photo), "--json", "-o", str(tmp_path)]) == 0
+    shape = json.loads(capsys.readouterr().out)["faces"][0]["shape"]
+    assert main(["track", str(clip), "--identity", str(tmp_path / "obama.json"), "--max-frames", "2", "--no-video",
+                 "--no-progress", "--json", "-o", str(tmp_path)]) == 0
+    assert json.loads(capsys.readouterr().out)["shape"] == pytest.approx(shape, abs=1e-12)
+    assert main(["track", str(clip), "--identity", "frames:x", "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "candidefit: error: --identity frames:N needs a whole number N >= 1, got 'frames:x'"]

@@ -10,7 +10,7 @@ from pathlib import Path
 from candidefit.cli.common import printable, warning_line
 from candidefit.errors import InputError
 
-__all__ = ["check_same_person", "shared_shape"]
+__all__ = ["check_same_person", "shared_shape", "parse_identity"]
 
 
 def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
@@ -59,3 +59,58 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
     se = [float(x) if math.isfinite(x) else None for x in person.shape_se]  # NaN: a unit no photo estimates
     return {"shape": person.shape.tolist(), "shape_se": se, "photos": len(photos), "used": list(person.used),
             "left_out": person.left_out}
+
+
+def parse_identity(value: str | None, settle_frames: int, share_shape: bool, model):
+    """``track --identity``: ``(identity, settle_frames)`` for
+    :func:`candidefit.photo.tracking.track_video` (``auto``; ``frames:N``: the joint fit of the
+    first N frames; FILE: the shape of a ``fit`` JSON, held from the first frame).
+
+    >>> parse_identity("frames:5", 10, True, None)
+    ('joint', 5)
+    >>> parse_identity("auto", 10, True, None)
+    ('auto', 10)
+    """
+    if value is None:
+        return None, settle_frames
+    if not share_shape:
+        raise InputError("--identity holds one shape: drop --no-share-shape")
+    if value == "auto":
+        return "auto", settle_frames
+    if value.startswith("frames:"):
+        n = value.removeprefix("frames:")
+        if not (n.isdigit() and int(n) >= 1):
+            raise InputError(f"--identity frames:N needs a whole number N >= 1, got {value!r}")
+        return "joint", int(n)
+    return _shape_file(Path(value), model), settle_frames
+
+
+def _shape_file(path: Path, model):
+    """The shape saved by ``candidefit fit`` (``NAME.json``: its first face's shape, or the
+    ``same_person`` shape), in model order."""
+    import json
+
+    import numpy as np
+
+    from candidefit.util.files import read_regular_file
+
+    try:
+        d = json.loads(read_regular_file(path, 50_000_000, "--identity shape"))
+    except InputError:
+        raise
+    except (OSError, ValueError) as exc:  # not JSON
+        raise InputError(f"--identity: cannot read a shape from it: {exc}", path) from None
+    shape = (d.get("same_person") or {}).get("shape") if isinstance(d, dict) else None
+    if shape is None and isinstance(d, dict):
+        faces = d.get("faces") or [d]
+        shape = faces[0].get("shape") if isinstance(faces[0], dict) else None
+    if isinstance(shape, dict):
+        shape = [shape.get(n) for n in model.shape_unit_names]
+    try:
+        values = np.array(shape, dtype=float)
+    except (TypeError, ValueError):
+        values = np.zeros(0)
+    if values.shape != (model.n_shape_units,) or not np.all(np.isfinite(values)):
+        raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)",
+                         path)
+    return values

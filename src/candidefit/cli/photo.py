@@ -422,6 +422,12 @@ def track(
         help="Frames whose median shape is then shared by all later frames.",
     ),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
+    identity: str | None = typer.Option(
+        None, "--identity",
+        help="How the shape is fixed: auto (jointly from --settle-frames keyframes far apart in pose and expression), "
+             "frames:N (jointly from the first N frames) or FILE (the shape of a candidefit fit JSON, from the first "
+             "frame); default the median of the first --settle-frames frames' shapes.",
+    ),
     warm_start: bool = typer.Option(
         True, "--warm-start/--no-warm-start",
         help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). "
@@ -464,12 +470,15 @@ def track(
     _check_track_options(max_frames, columns, smooth, settle_frames)
     options = fitting.options()
     m = load_model(model)
+    from candidefit.cli.person import parse_identity
+
+    held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
     job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
                     track_kw={"options": options, "settle_frames": settle_frames, "share_shape": share_shape,
                               "warm_start": warm_start, "smooth": smooth, "write_video": video_out,
                               "max_frames": max_frames, "min_score": detection.min_score, "detect_every": detect_every,
-                              "columns": columns, "openface": openface, "gltf": gltf},
+                              "columns": columns, "openface": openface, "gltf": gltf, "identity": held},
                     output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):

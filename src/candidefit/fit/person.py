@@ -43,7 +43,7 @@ from candidefit.geometry.gauss_newton import damped_step
 if TYPE_CHECKING:
     from candidefit.fit.fitter import Fitter
 
-__all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_step"]
+__all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_step", "spread_views"]
 
 #: A view whose own fit has one of these warnings is left out of the shared shape.
 BAD_VIEW_CODES = ("non_finite", "large_reprojection_error", "camera_degenerate")
@@ -343,3 +343,29 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = s, se
     return PersonFit(shape, shape_err, tuple(results), names, left_out)
+
+
+def spread_views(results, n: int) -> list[int]:
+    """The indices of ``n`` of ``results`` (FitResults of one person) far apart in head pose and
+    expression: greedy farthest-point sampling from the first, on the yaw, pitch, roll (degrees,
+    0 without a head pose) and action units, each standardised over the results.
+
+    >>> class R:  # a stand-in FitResult: no head pose, one action unit
+    ...     def __init__(self, a): self.animation = np.array([a])
+    ...     def pose_dict(self): return None
+    >>> spread_views([R(0.0), R(0.1), R(1.0), R(0.5)], 3)
+    [0, 2, 3]
+    """
+    rows = []
+    for r in results:
+        pose = r.pose_dict() or {}
+        rows.append(np.concatenate([[pose.get(k) or 0.0 for k in ("yaw", "pitch", "roll")], r.animation]))
+    X = np.array(rows, dtype=float)
+    X = (X - X.mean(axis=0)) / np.where(X.std(axis=0) > 0, X.std(axis=0), 1.0)
+    chosen = [0]
+    dist = np.linalg.norm(X - X[0], axis=1)
+    while len(chosen) < min(n, len(X)):
+        k = int(np.argmax(dist))
+        chosen.append(k)
+        dist = np.minimum(dist, np.linalg.norm(X - X[k], axis=1))
+    return chosen

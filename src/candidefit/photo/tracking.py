@@ -40,6 +40,8 @@ __all__ = ["TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
 
 #: Frames whose shape parameters are pooled (median) before the shape is fixed in tracking.
 SHAPE_SETTLE_FRAMES = 10
+#: ``identity="auto"``: the keyframes are picked among this many times ``settle_frames`` frames.
+AUTO_POOL = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,6 +190,7 @@ def track_video(
     openface: bool = False,
     gltf: bool = False,
     manifest: dict[str, Any] | None = None,
+    identity=None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``) and ``NAME_overlay.mp4``.
@@ -218,6 +221,12 @@ def track_video(
         Frames pooled before the shape is fixed.
     share_shape : bool
         Fix the shape after ``settle_frames`` (else every frame estimates its own).
+    identity : {"joint", "auto"} or array_like (14,), optional
+        How the shape is fixed: the median of the first ``settle_frames`` frames' shapes (None);
+        their joint fit (``"joint"``, :meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`);
+        the joint fit of ``settle_frames`` keyframes far apart in pose and expression among the first
+        :data:`AUTO_POOL` × ``settle_frames`` frames with a face (``"auto"``,
+        :func:`candidefit.fit.person.spread_views`); or this shape, held from the first frame.
     warm_start : bool
         Start each fit from the previous frame's result (False: every frame is fitted cold,
         ``--no-warm-start``).
@@ -294,13 +303,25 @@ def track_video(
         out_dir = check_output_dir(out_dir)
         stem = name if name is not None else output_name(video.stem)[0]
         loop = _FrameLoop(detector, model, opts, policy, smoother, warm_start=warm_start,
-                          settle_frames=settle_frames if share_shape else None, min_score=min_score)
+                          settle_frames=settle_frames if share_shape else None, min_score=min_score,
+                          identity=_check_identity(identity, model))
         out = _TrackWriter(video, out_dir, stem, fps, write_video, exports, manifest)
         expected = total if max_frames is None else min(total or max_frames, max_frames)
         interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts}
         return out.commit(loop, wlist, interrupted, extra)
+
+
+def _check_identity(identity, model: CandideModel):
+    """``identity`` of :func:`track_video` checked: None, "joint", "auto" or a finite shape."""
+    if identity is None or (isinstance(identity, str) and identity in ("joint", "auto")):
+        return identity
+    shape = np.asarray(identity, dtype=float) if not isinstance(identity, str) else np.zeros(0)
+    if shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(shape)):
+        raise InputError(f"identity must be 'joint', 'auto' or {model.n_shape_units} finite shape parameters, "
+                         f"got {identity!r}", param="identity")
+    return shape
 
 
 def _check_track_settings(settle_frames: int, progress, columns: str) -> None:
@@ -364,13 +385,16 @@ class _FrameLoop:
 
     def __init__(self, detector, model: CandideModel, options: FitOptions, policy: RedetectionPolicy,
                  smoother: ExponentialSmoother | None, *, warm_start: bool, settle_frames: int | None,
-                 min_score: float | None) -> None:
+                 min_score: float | None, identity=None) -> None:
         self.detector, self.model, self.options, self.policy = detector, model, options, policy
         self.smoother, self.warm_start, self.settle_frames, self.min_score = (smoother, warm_start, settle_frames,
                                                                               min_score)
         self.rows: list[dict] = []
         self.shapes: list[np.ndarray] = []
-        self.fixed_shape: np.ndarray | None = None
+        #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
+        self.identity = identity if isinstance(identity, str) else None
+        self.fixed_shape: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
+        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
         self.fitters = Fitters(model)  # one precomputed setup for all frames
@@ -395,6 +419,8 @@ class _FrameLoop:
         if face is not None:
             if self.fixed_shape is None:
                 self.shapes.append(face.result.shape.copy())
+                if self.identity is not None:
+                    self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.animation) if self.smoother is not None else None
         elif self.smoother is not None:
             self.smoother.reset()
@@ -405,9 +431,22 @@ class _FrameLoop:
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
-        if self.settle_frames is not None and self.fixed_shape is None and len(self.shapes) >= self.settle_frames:
-            self.fixed_shape = np.median(np.array(self.shapes), axis=0)
+        pool = self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
+        if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
+            self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
         self.stages["total"] = time.perf_counter() - self.t_start
+
+    def _joint(self) -> np.ndarray:
+        """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
+        pose and expression, :func:`candidefit.fit.person.spread_views`)."""
+        from candidefit.fit.person import PersonView, spread_views
+
+        views = self.views
+        if self.identity == "auto" and self.settle_frames is not None:
+            views = [views[k] for k in sorted(spread_views([f.result for _, f, _ in views], self.settle_frames))]
+        fitter = self.fitters.get(views[0][1].scheme, self.options)
+        return fitter.fit_person([PersonView(f.landmarks, size, f.scheme, f"frame {i}")
+                                  for i, f, size in views]).shape
 
     def _fit(self, index: int, frame: np.ndarray) -> tuple[ImageFit, bool, str | None, bool]:
         """One frame: tracked in the policy's box, or detected (also when the tracked fit is
