@@ -104,6 +104,15 @@ def test_views_of_different_sizes_and_schemes(model, ibug, fitter, generator):
     assert all(np.array_equal(r.shape, joint.shape) for r in joint.results)
 
 
+@pytest.mark.parametrize("kw", [{"method": m} for m in ("A", "A6-WP", "WP-S", "DLT", "DLT-lambda")]
+                         + [{"camera": "pinhole"}])
+def test_every_method_and_camera_fits_a_person(model, ibug, generator, kw):
+    _, views = synthetic_person(generator, 4, n=3)
+    person = Fitter(model, ibug, contour="fixed", **kw).fit_person(views)
+    assert np.isfinite(person.shape).all() and not person.left_out
+    assert all(np.array_equal(r.shape, person.shape) and np.isfinite(r.mse_px2) for r in person.results)
+
+
 def test_no_usable_view_is_an_input_error(fitter):
     with pytest.raises(InputError, match="items must hold at least one view"):
         fitter.fit_person([])
