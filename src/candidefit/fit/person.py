@@ -5,7 +5,8 @@ The joint problem is Eq. 10 summed over the images with one shape::
 
     min  Σ_i ‖v′_i(s, a_i) − f_i‖² + λ_i·g(T̂(s, a_i))     over s and every camera_i, a_i
 
-solved in three steps (one round of block-coordinate descent):
+solved approximately in three steps (one round of block-coordinate descent, the shape step
+with the prior of the one shape counted once):
 
 1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets);
    a view whose fit fails (bad input, non-finite, a large reprojection error, a degenerate
@@ -17,8 +18,6 @@ solved in three steps (one round of block-coordinate descent):
 3. each view fitted again with the shape held at ``s`` (``Fitter.fit(fixed_shape=s)``, warm
    started from step 1: pose and expression free).
 
-More rounds of steps 2-3 do not help (measured on synthetic faces: the shape's vertex error
-0.554, 0.555, 0.556, 0.557 of the single views' after 1, 2, 3, 5 rounds, with ``λ_i``).
 The standard error of ``s`` is ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))``, ``σ̂²`` the landmark residuals'
 variance (their sum of squares over their count less the parameters fitted): conditional on
 the cameras and expressions.
@@ -47,12 +46,8 @@ __all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_ste
 
 #: A view whose own fit has one of these warnings is left out of the shared shape.
 BAD_VIEW_CODES = ("non_finite", "large_reprojection_error", "camera_degenerate")
-#: Alternations (shape step, then the views refitted with it) at most.
-PERSON_ROUNDS = 1
-#: The alternation stops when no shape unit moved by more than this (model units).
-SHAPE_TOL = 1e-3
-#: The shape step's stopping rule: Gauss–Newton steps, damped solves per step, relative decrease.
-_STEPS, _TRIES, _RTOL = 10, 8, 1e-6
+#: The shape step's stopping rule: damped solves per step, relative decrease.
+_TRIES, _RTOL = 8, 1e-6
 #: Finite-difference step of the landmark Jacobian (the model points are linear in ``s``).
 _H = 1e-6
 
