@@ -59,15 +59,17 @@ def main() -> None:
     def err(s_true, s):
         return float(np.mean(np.sum((model.deform(s)[used] - model.deform(s_true)[used]) ** 2, axis=1)))
 
-    fitted = joints()
+    fitted, single = joints(), singles()
     ratios = [err(s, j.shape) / np.mean([err(s, r.shape) for r in rs])
-              for (s, _), j, rs in zip(people, fitted, singles(), strict=True)]
+              for (s, _), j, rs in zip(people, fitted, single, strict=True)]
+    means = [err(s, np.mean([r.shape for r in rs], axis=0)) / np.mean([err(s, r.shape) for r in rs])
+             for (s, _), rs in zip(people, single, strict=True)]
     units = list(estimable)
     z = np.array([np.abs(j.shape - s)[units] / j.shape_se[units] for (s, _), j in zip(people, fitted, strict=True)])
     print(f"one fit {one:.3f} ms CPU; fit_person of 5 images {person:.3f} ms = {person / one:.2f}x one fit "
           f"(target <= 6x)")
     print(f"shape vertex error, joint / mean single view: {np.mean(ratios):.3f} (target <= 0.5) "
-          f"over {args.people} people")
+          f"(the mean of their shapes: {np.mean(means):.3f}) over {args.people} people")
     print(f"shape SE: {np.mean(z <= 2):.0%} of the units' errors within 2 SE, median |error|/SE {np.median(z):.2f}")
 
 
