@@ -168,13 +168,15 @@ class _Tally:
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
+        self.extra: dict = {}  # more keys of the JSON object (fit --same-person)
         self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
         """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
         ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
         if json_out:
-            _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries})
+            _print_json(self.entries[0] if len(self.entries) == 1 and not self.extra
+                        else {key: self.entries, **self.extra})
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
@@ -229,6 +231,10 @@ def fit(
         show_default=False,
     ),
     scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of --landmarks: {SCHEMES} or a CSV file."),
+    same_person: bool = typer.Option(
+        False, "--same-person",
+        help="Every photo shows one person: fit one shared shape from all photos, then each photo with it held.",
+    ),
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,
@@ -240,7 +246,7 @@ def fit(
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
 
     \b
-    candidefit fit IMAGE... [-o DIR] [--all-faces] [--landmarks FILE] [--json]
+    candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
     from candidefit.model.lookup import load_model
@@ -249,6 +255,10 @@ def fit(
 
     _check_mesh_frame(mesh_frame)
     images = _fit_photos(images, image, image_size, landmarks)
+    if same_person:
+        from candidefit.cli.person import check_same_person
+
+        check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input
     options = fitting.options()
     m = load_model(model)
@@ -263,6 +273,14 @@ def fit(
                   write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame})
     inputs: list = images if images else [None]
     note_cold_kernels()
+    if same_person:
+        from candidefit.cli.person import shared_shape
+        from candidefit.photo.pipeline import FrameStart
+
+        job.extra["same_person"] = person = shared_shape(images, job.detector, job.fit_kw)
+        job.fit_kw["start"] = FrameStart(fixed_shape=None if person is None else person["shape"])
+        if person is not None and not json_out:
+            _echo(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     names = output_names([Path(p if p is not None else landmarks or "landmarks").stem for p in inputs])
     for path, (name, note) in zip(inputs, names, strict=True):  # one iteration per photo
@@ -407,6 +425,12 @@ def track(
         help="Frames whose median shape is then shared by all later frames.",
     ),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
+    identity: str | None = typer.Option(
+        None, "--identity",
+        help="How the shape is fixed: auto (jointly from --settle-frames keyframes far apart in pose and expression), "
+             "frames:N (jointly from the first N frames) or FILE (the shape of a candidefit fit JSON, from the first "
+             "frame); default the median of the first --settle-frames frames' shapes.",
+    ),
     warm_start: bool = typer.Option(
         True, "--warm-start/--no-warm-start",
         help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). "
@@ -450,11 +474,14 @@ def track(
     _check_track_options(max_frames, columns, smooth, settle_frames)
     options = fitting.options()
     m = load_model(model)
+    from candidefit.cli.person import parse_identity
+
+    held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
     job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
                     options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
                                                          detection.min_score, max_frames, video_out, columns,
-                                                         openface, gltf),
+                                                         openface, gltf, identity=held),
                     output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):

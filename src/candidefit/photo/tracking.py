@@ -41,6 +41,8 @@ __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
 
 #: Frames whose shape parameters are pooled (median) before the shape is fixed in tracking.
 SHAPE_SETTLE_FRAMES = 10
+#: ``identity="auto"``: the keyframes are picked among this many times ``settle_frames`` frames.
+AUTO_POOL = 3
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,11 @@ class TrackOptions:
     to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``: ``'long'`` or
     ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
     ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the
-    video's stem); ``manifest``: keys written into ``NAME_track.json``.
+    video's stem); ``manifest``: keys written into ``NAME_track.json``; ``identity``: how the
+    shape is fixed: the median of the first ``settle_frames`` frames' shapes (None), their joint
+    fit (``"joint"``), the joint fit of ``settle_frames`` keyframes far apart in pose and
+    expression among the first :data:`AUTO_POOL` × ``settle_frames`` (``"auto"``), or this shape
+    (14 numbers) from the first frame.
 
     >>> TrackOptions(settle_frames=2).warm_start
     True
@@ -72,6 +78,7 @@ class TrackOptions:
     gltf: bool = False
     name: str | None = None
     manifest: dict[str, Any] | None = None
+    identity: Any = None
 
     def checked(self) -> TrackOptions:
         """These options; InputError naming a bad ``settle_frames`` or ``columns``."""
@@ -205,13 +212,24 @@ def track_video(
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
-        loop = _FrameLoop(detector, model, opts, policy, track)
+        loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model))
         out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
         expected = total if max_frames is None else min(total or max_frames, max_frames)
         interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts}
         return out.commit(loop, wlist, interrupted, extra)
+
+
+def _check_identity(identity, model: CandideModel):
+    """``identity`` of :func:`track_video` checked: None, "joint", "auto" or a finite shape."""
+    if identity is None or (isinstance(identity, str) and identity in ("joint", "auto")):
+        return identity
+    shape = np.asarray(identity, dtype=float) if not isinstance(identity, str) else np.zeros(0)
+    if shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(shape)):
+        raise InputError(f"identity must be 'joint', 'auto' or {model.n_shape_units} finite shape parameters, "
+                         f"got {identity!r}", param="identity")
+    return shape
 
 
 def _redetection_policy(detector, detect_every: int) -> RedetectionPolicy:
@@ -262,14 +280,17 @@ class _FrameLoop:
     frames rejected or re-detected, and the seconds per stage."""
 
     def __init__(self, detector, model: CandideModel, options: FitOptions, policy: RedetectionPolicy,
-                 track: TrackOptions) -> None:
+                 track: TrackOptions, identity=None) -> None:
         self.detector, self.model, self.options, self.policy = detector, model, options, policy
         self.smoother = ExponentialSmoother(track.smooth) if track.smooth is not None else None
         self.warm_start, self.min_score = track.warm_start, track.min_score
         self.settle_frames = track.settle_frames if track.share_shape else None
         self.rows: list[dict] = []
         self.shapes: list[np.ndarray] = []
-        self.fixed_shape: np.ndarray | None = None
+        #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
+        self.identity = identity if isinstance(identity, str) else None
+        self.fixed_shape: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
+        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
         self.fitters = Fitters(model)  # one precomputed setup for all frames
@@ -294,6 +315,8 @@ class _FrameLoop:
         if face is not None:
             if self.fixed_shape is None:
                 self.shapes.append(face.result.parameters.s.copy())
+                if self.identity is not None:
+                    self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
         elif self.smoother is not None:
             self.smoother.reset()
@@ -304,9 +327,22 @@ class _FrameLoop:
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
-        if self.settle_frames is not None and self.fixed_shape is None and len(self.shapes) >= self.settle_frames:
-            self.fixed_shape = np.median(np.array(self.shapes), axis=0)
+        pool = self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
+        if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
+            self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
         self.stages["total"] = time.perf_counter() - self.t_start
+
+    def _joint(self) -> np.ndarray:
+        """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
+        pose and expression, :func:`candidefit.fit.person.spread_views`)."""
+        from candidefit.fit.person import PersonView, spread_views
+
+        views = self.views
+        if self.identity == "auto" and self.settle_frames is not None:
+            views = [views[k] for k in sorted(spread_views([f.result for _, f, _ in views], self.settle_frames))]
+        fitter = self.fitters.get(views[0][1].scheme, self.options)
+        return fitter.fit_person([PersonView(f.landmarks, size, f.scheme, f"frame {i}")
+                                  for i, f, size in views]).shape
 
     def _fit(self, index: int, frame: np.ndarray) -> tuple[ImageFit, bool, str | None, bool]:
         """One frame, tracked in the policy's box or detected (also when the tracked face is lost);

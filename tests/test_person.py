@@ -1,0 +1,281 @@
+"""Fitter.fit_person (issue 23): one shared shape over several images of one person."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from candidefit.errors import InputError
+from candidefit.evaluation.identity import synthetic_person
+from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator
+from candidefit.fit.fitter import Fitter
+from candidefit.fit.person import PersonView
+from candidefit.fit.schemes import get_scheme
+
+
+@pytest.fixture(scope="module")
+def ibug(model):
+    return get_scheme("ibug68", model)
+
+
+@pytest.fixture(scope="module")
+def fitter(model, ibug):
+    return Fitter(model, ibug, contour="fixed")
+
+
+@pytest.fixture(scope="module")
+def generator(model, ibug):
+    return SyntheticGenerator(model, ibug, SyntheticConfig(jaw="vertices"))
+
+
+def shape_error(model, s_true, s) -> float:
+    """Mean squared vertex distance (model units²) of the neutral meshes ``v̄ + S·s``."""
+    used = model.used_vertices
+    d = model.deform(s)[used] - model.deform(s_true)[used]
+    return float(np.mean(np.sum(d * d, axis=1)))
+
+
+def test_the_joint_shape_of_five_views_halves_the_single_view_vertex_error(model, ibug, fitter, generator):
+    estimable = fitter.fit(synthetic_person(generator, 0)[1][0][0]).parameters.estimated_shape
+    ratios, z = [], []
+    for seed in range(8):
+        s_true, views = synthetic_person(generator, seed, units=estimable)
+        joint = fitter.fit_person(views)
+        single = np.mean([shape_error(model, s_true, fitter.fit(lm, image_size=size).parameters.s)
+                          for lm, size in views])
+        ratios.append(shape_error(model, s_true, joint.shape) / single)
+        assert len(joint.results) == 5 and not joint.left_out
+        for r in joint.results:  # every view fitted with the shared shape held
+            assert r is not None and np.array_equal(r.parameters.s, joint.shape) and r.diagnostics.mse_px2 < 10.0
+        se = joint.shape_se[list(estimable)]
+        assert np.all(np.isfinite(se)) and np.all(se > 0)
+        z.append(np.abs(joint.shape - s_true)[list(estimable)] / se)
+    # measured: 0.457 (the mean of the single-view shapes: 0.518)
+    assert np.mean(ratios) <= 0.5
+    assert np.isnan(joint.shape_se[[u for u in range(14) if u not in estimable]]).all()
+
+
+def test_one_view_gives_the_fit_itself(model, ibug, fitter, generator):
+    _, views = synthetic_person(generator, 3, n=1)
+    (landmarks, size), = views
+    one = fitter.fit_person([PersonView(landmarks, size, name="only")])
+    alone = fitter.fit(landmarks, image_size=size)
+    r = one.results[0]
+    assert one.names == ("only",) and one.used == ("only",)
+    assert np.array_equal(r.parameters.s, alone.parameters.s) and np.array_equal(r.parameters.a, alone.parameters.a)
+    assert np.array_equal(r.camera.matrix, alone.camera.matrix) and r.diagnostics.mse_px2 == alone.diagnostics.mse_px2
+    assert np.array_equal(one.shape, alone.parameters.s)
+
+
+def test_a_bad_view_is_left_out_and_named(model, ibug, fitter, generator):
+    s_true, views = synthetic_person(generator, 1, n=5)
+    rng = np.random.default_rng(0)
+    idx = ibug.point_indices
+    scrambled = views[2][0].copy()
+    scrambled[idx] = scrambled[rng.permutation(idx)]  # not a face: the points shuffled
+    items = [PersonView(lm, size, name=f"img{k}.jpg") for k, (lm, size) in enumerate(views)]
+    items[2] = PersonView(scrambled, views[2][1], name="img2.jpg")
+    items.append(PersonView(np.zeros((3, 2)), (640, 480), name="short.jpg"))  # bad input
+    with pytest.warns(UserWarning) as record:
+        joint = fitter.fit_person(items)
+    messages = [str(w.message) for w in record]
+    assert "img2.jpg left out of the shared shape: large_reprojection_error, camera_degenerate" in messages
+    assert any(m.startswith("short.jpg left out of the shared shape: bad input: 3 landmarks given")
+               for m in messages)
+    assert set(joint.left_out) == {"img2.jpg", "short.jpg"}
+    assert joint.used == ("img0.jpg", "img1.jpg", "img3.jpg", "img4.jpg")
+    assert joint.results[5] is None
+    assert "large_reprojection_error" in [w.code for w in joint.results[2].warnings]  # its own fit, reported
+    clean = fitter.fit_person([items[k] for k in (0, 1, 3, 4)])
+    assert np.array_equal(joint.shape, clean.shape)  # the bad view did not touch the shape
+
+
+def test_views_of_different_sizes_and_schemes(model, ibug, fitter, generator):
+    s_true, views = synthetic_person(generator, 2, n=3)
+    ibug49 = get_scheme("ibug49", model)
+    lm49 = views[1][0][[i for i in range(17, 68) if i not in (60, 64)]]  # ibug49: the inner points
+    small = (views[2][0] * 0.5, (320, 240))  # the same face in an image half the size
+    joint = fitter.fit_person([views[0], PersonView(lm49, views[1][1], scheme=ibug49), small])
+    assert not joint.left_out and len(joint.results) == 3
+    assert joint.results[1].mesh.landmarks.shape == (ibug49.point_indices.size, 2)
+    assert joint.results[2].image_size == (320, 240)
+    assert all(np.array_equal(r.parameters.s, joint.shape) for r in joint.results)
+
+
+@pytest.mark.parametrize("kw", [{"method": m} for m in ("A", "A6-WP", "WP-S", "DLT", "DLT-lambda")]
+                         + [{"camera": "pinhole"}])
+def test_every_method_and_camera_fits_a_person(model, ibug, generator, kw):
+    _, views = synthetic_person(generator, 4, n=3)
+    person = Fitter(model, ibug, contour="fixed", **kw).fit_person(views)
+    assert np.isfinite(person.shape).all() and not person.left_out
+    assert all(np.array_equal(r.parameters.s, person.shape) and np.isfinite(r.diagnostics.mse_px2)
+               for r in person.results)
+
+
+def test_no_usable_view_is_an_input_error(fitter):
+    with pytest.raises(InputError, match="items must hold at least one view"):
+        fitter.fit_person([])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(InputError, match="no view could be fitted: view 0: bad input"):
+            fitter.fit_person([np.zeros((3, 2))])
+
+
+# ------------------------------------------------------------------------------------------
+# The MUCT identity transfer (evaluation/identity.py)
+# ------------------------------------------------------------------------------------------
+
+def test_identity_transfer_on_three_muct_shots(shared_dir):
+    from candidefit.evaluation.identity import VARIANTS, _shots, identity_tables, identity_transfer
+    from candidefit.evaluation.muct_data import read_muct
+
+    path = shared_dir / "muct" / "muct68.csv"
+    if not path.is_file():
+        pytest.skip(f"MUCT landmarks {path} not found")
+    shots = _shots(read_muct(path).faces)
+    faces = [f for key in list(shots)[:3] for f in shots[key].values()]
+    mirrored = [f for f in read_muct(path).faces if f.info.mirrored][:5]  # not counted
+    faces += [f for f in read_muct(path).faces if f.info.camera == "a"][-1:]  # a shot of one camera
+    out = identity_transfer(faces + mirrored, held=("d", "e"))
+    assert out["shots"] == 3 and out["left_out"] == 0 and set(out["per_camera"]) == {"d", "e"}
+    e = out["per_camera"]["e"]
+    assert e["faces"] == 3 and out["overall"]["faces"] == 6
+    assert e["bound"] == pytest.approx(e["free"] + 0.25 * (e["mean_shape"] - e["free"]))
+    assert all(0.5 < e[v] < 30 for v in VARIANTS) and e["free"] < e["mean_shape"]
+    assert set(out["targets"]) == {"joint_within_quarter_gap", "joint_below_mean_of_four"}
+    (headers, rows), (_, icc_rows) = identity_tables(out).values()
+    assert headers[:3] == ["held-out camera", "faces", "joint"] and [r[0] for r in rows] == ["d", "e", "all"]
+    subjects = [key[0] for key in list(shots)[:3]]
+    assert out["icc"]["subjects"] == sum(subjects.count(x) >= 2 for x in set(subjects))
+    assert [r[0] for r in icc_rows] == ["joint, cameras a–d", "single image, camera a"]
+
+
+def test_identity_transfer_without_whole_shots_is_empty():
+    from candidefit.evaluation.identity import identity_transfer
+
+    out = identity_transfer([])
+    assert out["shots"] == 0 and out["per_camera"] == {} and out["overall"] == {} and "targets" not in out
+    assert out["icc"] == {"joint": None, "single_a": None, "subjects": 0}
+
+
+# ------------------------------------------------------------------------------------------
+# candidefit fit IMAGE... --same-person
+# ------------------------------------------------------------------------------------------
+
+def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, capsys):
+    import json
+
+    from candidefit.cli.app import main
+
+    photos = [shared_dir / "images" / n for n in ("einstein.jpg", "obama.jpg")]
+    if not all(p.is_file() for p in photos):
+        pytest.skip("the shared photos are not there")
+    assert main(["fit", *map(str, photos), "--same-person", "--json", "-o", str(tmp_path)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    person = d["same_person"]
+    assert person["photos"] == 2 and person["used"] == [str(p) for p in photos] and person["left_out"] == {}
+    assert len(person["shape"]) == 14 and sum(x is None for x in person["shape_se"]) == 1  # the unit ibug68 lacks
+    for entry in d["images"]:
+        assert len(entry["faces"]) == 1 and (tmp_path / Path(entry["image"]).stem).with_suffix(".json").is_file()
+        assert list(entry["faces"][0]["shape"].values()) == pytest.approx(person["shape"], abs=1e-12)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--all-faces"], "--same-person fits one face per photo (the picked one), not --all-faces"),
+    (["--landmarks", "x.pts", "--image-size", "640", "480"], "--same-person needs photos (IMAGE...), not --landmarks"),
+])
+def test_cli_same_person_refuses_what_it_cannot_use(shared_dir, tmp_path, capsys, extra, message):
+    from candidefit.cli.app import main
+
+    args = [] if "--landmarks" in extra else [str(shared_dir / "images" / "einstein.jpg")]
+    assert main(["fit", *args, "--same-person", *extra, "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"candidefit: error: {message}"]
+    assert not any(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------------------------------
+# track --identity (photo/tracking.py's identity, cli/person.py's parse_identity)
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def clip(shared_dir):
+    path = shared_dir / "videos" / "single_face.mp4"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    pytest.importorskip("dlib")
+    return path
+
+
+@pytest.mark.parametrize("identity, settle, fixed_from", [("joint", 3, 3), ("auto", 2, 6), (None, 3, 3)])
+def test_track_fixes_a_joint_shape_after_its_frames(clip, model, tmp_path, identity, settle, fixed_from):
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.tracking import TrackOptions, track_video
+
+    res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
+                      track=TrackOptions(settle_frames=settle, max_frames=8, write_video=False, identity=identity))
+    assert [r["shape_fixed"] for r in res.rows] == [False] * fixed_from + [True] * (8 - fixed_from)
+    assert res.shape is not None and res.shape.shape == (14,)
+    if identity == "joint":  # the joint shape of the first three frames, not their median
+        median = np.median([[r[f"shape:{n}"] for n in model.shape_unit_names] for r in res.rows[:3]], axis=0)
+        assert not np.allclose(res.shape, median, atol=1e-6)
+
+
+def test_track_holds_a_given_shape_from_the_first_frame(clip, model, tmp_path):
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.tracking import TrackOptions, track_video
+
+    shape = np.linspace(-0.2, 0.2, 14)
+    res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
+                      track=TrackOptions(max_frames=3, write_video=False, identity=shape))
+    assert all(r["shape_fixed"] for r in res.rows) and np.array_equal(res.shape, shape)
+    with pytest.raises(InputError, match="identity must be 'joint', 'auto' or 14 finite shape parameters"):
+        track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
+                    track=TrackOptions(max_frames=1, identity="median"))
+
+
+def test_parse_identity(model, tmp_path):
+    import json
+
+    from candidefit.cli.person import parse_identity
+
+    assert parse_identity(None, 10, True, model) == (None, 10)
+    assert parse_identity("frames:4", 10, True, model) == ("joint", 4)
+    fit_json = tmp_path / "face.json"
+    fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, range(14), strict=True))}]}))
+    shape, n = parse_identity(str(fit_json), 10, True, model)
+    assert n == 10 and shape.tolist() == list(range(14))
+    person = tmp_path / "person.json"
+    person.write_text(json.dumps({"images": [], "same_person": {"shape": [0.5] * 14}}))
+    assert parse_identity(str(person), 10, True, model)[0].tolist() == [0.5] * 14
+    for value, message in [("frames:0", "--identity frames:N needs a whole number N >= 1, got 'frames:0'"),
+                           (str(tmp_path / "none.json"), "none.json: --identity shape file not found"),
+                           (str(tmp_path), "is a directory, not a --identity shape file")]:
+        with pytest.raises(InputError, match=message):
+            parse_identity(value, 10, True, model)
+    (tmp_path / "text.json").write_text("not json")
+    with pytest.raises(InputError, match="--identity: cannot read a shape from it: Expecting value"):
+        parse_identity(str(tmp_path / "text.json"), 10, True, model)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(InputError, match="no 14 shape parameters in it"):
+        parse_identity(str(tmp_path / "bad.json"), 10, True, model)
+    with pytest.raises(InputError, match="--identity holds one shape: drop --no-share-shape"):
+        parse_identity("auto", 10, False, model)
+
+
+def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_path, capsys):
+    import json
+
+    from candidefit.cli.app import main
+
+    photo = shared_dir / "images" / "obama.jpg"
+    assert main(["fit", str(photo), "--json", "-o", str(tmp_path)]) == 0
+    shape = json.loads(capsys.readouterr().out)["faces"][0]["shape"]
+    assert main(["track", str(clip), "--identity", str(tmp_path / "obama.json"), "--max-frames", "2", "--no-video",
+                 "--no-progress", "--json", "-o", str(tmp_path)]) == 0
+    assert json.loads(capsys.readouterr().out)["shape"] == pytest.approx(shape, abs=1e-12)
+    assert main(["track", str(clip), "--identity", "frames:x", "-o", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "candidefit: error: --identity frames:N needs a whole number N >= 1, got 'frames:x'"]
