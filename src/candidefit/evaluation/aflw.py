@@ -267,10 +267,8 @@ def _candidefit_record(face: AflwFace, set_name: str, variant: str, out, ms: flo
     if out is None:
         return _record(face, set_name, variant, None, ms, err)
     R, res = out
-    se = res.pose_dict()["standard_errors"]
-    return replace(_record(face, set_name, variant, R, ms, err),
-                   se=None if se is None else (se["yaw"], se["pitch"], se["roll"]),
-                   warned="pose_unreliable" in res.warning_codes)
+    return replace(_record(face, set_name, variant, R, ms, err), se=res.pose.standard_errors,
+                   warned=any(w.code == "pose_unreliable" for w in res.warnings))
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
