@@ -184,7 +184,8 @@ def test_lambda_continuation_relaxes_the_weight_only_while_fold_free(model, nois
     """Experiment.lambda_floor: the weight a continuation ends at is the start weight divided by
     a power of 3 (LAMBDA_RELAX_FACTOR) or the floor, fold-free, with a closer landmark fit when
     relaxed; a floor at the start weight is the plain fit."""
-    from candidefit.fit.fitting import LAMBDA_RELAX_FACTOR, effective_lambda
+    from candidefit.fit.fitting import effective_lambda
+    from candidefit.fit.procedures import LAMBDA_RELAX_FACTOR
 
     assert LAMBDA_RELAX_FACTOR == 3.0
     scheme, faces = noisy_faces

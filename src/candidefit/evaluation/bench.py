@@ -1,8 +1,6 @@
-"""Speed benchmark (``candidefit bench``): CPU and wall time per fit of every method on a fixed,
-seeded set of synthetic 68-point faces (one BLAS thread, after a warm-up fit; per face the
-median of ``repeat`` fits, then the median and 90th percentile over faces), the throughput of
-``Fitter.fit_many`` with held workers, and eos's ``fit_shape_and_pose`` on the same landmarks
-when eos is installed (``pip install candidefit[eos]``).
+"""Speed benchmark (``candidefit bench``): CPU and wall time per fit of every method on seeded
+synthetic faces (one BLAS thread, medians of ``repeat`` fits), ``fit_many`` throughput with held
+workers, and eos's ``fit_shape_and_pose`` on the same landmarks when installed.
 """
 
 from __future__ import annotations

@@ -1,8 +1,6 @@
-"""Consistency measures from the structure of MUCT (no ground truth): identity (a person's
-shape across photos: the ICC over subjects, :func:`identity_consistency`), rig (the five
-cameras' yaw and pitch differences, the same for everyone: :func:`rig_consistency`) and mirror
-(the mirrored image gives the mirrored fit: :func:`mirror_consistency`). The inputs are
-:class:`FitParams` rows of the MUCT evaluation; the results are plain data for the JSON summary.
+"""Consistency measures from the structure of MUCT (no ground truth): identity (ICC over subjects),
+rig (the cameras' yaw and pitch differences) and mirror (a mirrored image gives the mirrored fit),
+from the :class:`FitParams` rows of the MUCT evaluation.
 """
 
 from __future__ import annotations

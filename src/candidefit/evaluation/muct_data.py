@@ -1,11 +1,6 @@
-"""The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data.
-
-``../shared/muct/muct68.csv``: per face ``name``, ``tag`` and the first 68 points in pixels of a
-480 × 640 image (``0,0``: unavailable). A name is ``iSSSLC-GX`` (``ir``: the mirrored copy;
-subject, session letter, camera ``a``-``e``, gender, glasses mark; :class:`MuctName`).
-:func:`read_muct` reads it (unavailable points NaN, malformed rows skipped with one warning and
-counted); :func:`mirror_landmarks` / :func:`mirror_face` mirror a face in the same point order;
-:func:`select_faces` and :func:`paper_protocol_faces` pick the evaluation's subsets.
+"""The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data: :func:`read_muct`
+(``0,0`` points NaN, malformed rows skipped and counted), face names ``iSSSLC-GX`` (:class:`MuctName`),
+mirroring and the evaluation's subsets (:func:`select_faces`, :func:`paper_protocol_faces`).
 """
 
 from __future__ import annotations

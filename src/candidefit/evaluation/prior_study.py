@@ -1,11 +1,6 @@
-"""The prior study (issue #9): every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t``
-sweep with DLT-S-λ (and the continuations and shape ridges of :data:`CONTINUATIONS` and
-:data:`SHAPE_RIDGE`, research settings passed as an :class:`~candidefit.fit.options.Experiment`),
-next to A6-WP and DLT, on 104 frontal MUCT faces (the paper's protocol), every face of every
-``subject_step``-th MUCT subject and seeded synthetic faces: the frontal MSE, fold-free
-fractions, identity spread and ICC, and ``vertex_mse`` (docs/research/code_notes.md,
-docs/research/priors.md). :func:`write_prior_study` writes the JSON, the Markdown table and the
-Pareto plot.
+"""The prior study: every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t`` sweep with
+DLT-S-λ (and :data:`CONTINUATIONS`, :data:`SHAPE_RIDGE`), beside A6-WP and DLT, on MUCT and synthetic
+faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md).
 """
 
 from __future__ import annotations

@@ -1,12 +1,6 @@
-"""The evaluation (issue #4): every variant of the paper on synthetic, real and MUCT faces.
-
-Every *fit configuration* (:class:`FitConfig`: variant, λ_t, λ_c, noise) is run once per face;
-one :class:`FitRecord` per (face, configuration) holds the metrics (``mse_px2``, ``e_flip``,
-``e_flipw``; synthetic: ``noise_floor``, ``vertex_mse`` after similarity alignment,
-``neutral_vertex_mse``, ``shape_param_rmse``, ``animation_param_rmse``), a failed fit is recorded,
-never dropped; :func:`summarise` makes the JSON of ``candidefit evaluate --json``. Faces run in
-worker processes with one seed each, so the results (but the times) are the same for any
-``jobs``. docs/research/code_notes.md defines the metrics and groups.
+"""The evaluation: every variant of the paper on synthetic, real and MUCT faces, one
+:class:`FitRecord` per face and :class:`FitConfig` (a failed fit recorded, never dropped), summarised
+by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics).
 """
 
 from __future__ import annotations

@@ -53,6 +53,10 @@ def _fmt(x, digits: int = 3) -> str:
     return f"{x:.{digits}g}" if abs(x) >= 1 else f"{x:.{digits}f}".rstrip("0").rstrip(".") or "0"
 
 
+def _pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.3g}%"
+
+
 def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Headers and rows (strings) of the per-variant table."""
     synthetic = summary["data"] == "synthetic"
@@ -66,10 +70,8 @@ def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
         row = [v, _fmt(s["mse_px2"])]
         if synthetic:
             row.append(_fmt(s.get("mse_to_noise_floor")))
-        frac = s["e_flip_trial_fraction"]
-        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]),
-                "–" if frac is None else f"{100 * frac:.3g}%", _fmt(s["e_flipw_mean"]),
-                _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
+        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]), _pct(s["e_flip_trial_fraction"]),
+                _fmt(s["e_flipw_mean"]), _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
                 _fmt(s["time_ms_median"])]
         if synthetic:
             row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")),
@@ -101,13 +103,12 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
         rows = []
         for v, items in per.items():
             for it in items:
-                frac = it["e_flip_trial_fraction"]
                 sub = ("–" if it["shape_subsets"] is None
                        else f"{it['shape_subsets']}+{it['animation_subsets']}")
                 row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
                 if synthetic:
                     row.append(_fmt(it.get("noise_floor")))
-                row += [_fmt(it["e_flip_mean"]), "–" if frac is None else f"{100 * frac:.3g}%"]
+                row += [_fmt(it["e_flip_mean"]), _pct(it["e_flip_trial_fraction"])]
                 if synthetic:
                     row.append(_fmt(it.get("vertex_mse")))
                 row.append(f"{it['failed']}/{it['faces']}")
@@ -330,13 +331,16 @@ def _protocol(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _title(what: str, command: str | None) -> list[str]:
+    """A report's title, the command (if given) and the Protocol heading, as Markdown lines."""
+    return [f"# candidefit evaluation: {what}", ""] + (["```", command, "```", ""] if command else []) + [
+        "## Protocol", ""]
+
+
 def markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
     """The Markdown report of a run (``plots``: name -> relative PNG path)."""
     plots = plots or {}
-    parts = [f"# candidefit evaluation: {summary['data']} faces", ""]
-    if command:
-        parts += ["```", command, "```", ""]
-    parts += ["## Protocol", "", _protocol(summary), ""]
+    parts = _title(f"{summary['data']} faces", command) + [_protocol(summary), ""]
     groups = _groups(summary)
     blocks = [(None, summary)] if groups == [None] else [(g, {**summary, **summary["groups"][g]}) for g in groups]
     for g, block in blocks:
@@ -415,22 +419,21 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
         if sweeps.get(name):
             written.append(fn(s, out / f"{name}.png"))
             plots[name] = f"{name}.png"
-    written.append(atomic_write_text(out / "report.md", markdown_report(s, plots, command)))
+    return written + _write_texts(out, markdown_report(s, plots, command), s, recs)
+
+
+def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
+    """report.md, results.json and records.csv of a run, each written atomically."""
     from candidefit.util.jsonable import to_jsonable
 
-    written.append(atomic_write_text(out / "results.json",
-                                     json.dumps(to_jsonable(s), indent=2, allow_nan=False) + "\n"))
-    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
-    return written
+    return [atomic_write_text(out / "report.md", report),
+            atomic_write_text(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n"),
+            atomic_write_text(out / "records.csv", records_csv(records))]
 
 
 # ------------------------------------------------------------------------------------------
 # MUCT (candidefit evaluate --data muct)
 # ------------------------------------------------------------------------------------------
-
-def _pct(x) -> str:
-    return "–" if x is None else f"{100 * x:.3g}%"
-
 
 def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """The MUCT tables by title: the paper's protocol beside the paper, all faces (distribution
@@ -582,10 +585,7 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
     """The Markdown report of a MUCT run."""
     plots = plots or {}
     pp = summary["paper_protocol"]
-    parts = ["# candidefit evaluation: MUCT faces", ""]
-    if command:
-        parts += ["```", command, "```", ""]
-    parts += ["## Protocol", "",
+    parts = _title("MUCT faces", command) + [
               f"- file `{summary['muct']}`: {summary['rows']} rows, {summary['skipped']} skipped, "
               f"{summary['faces']} faces run (subset `{summary['subset']}`)",
               "- scheme `muct68` (docs/landmarks.md); each face fitted with the pairs of its available "
@@ -661,10 +661,4 @@ def write_muct_report(result, out_dir: str | Path, command: str | None = None) -
         plots["cameras"] = "cameras.png"
     written.append(plot_muct_consistency(s, out / "consistency.png"))
     plots["consistency"] = "consistency.png"
-    written.append(atomic_write_text(out / "report.md", muct_markdown_report(s, plots, command)))
-    from candidefit.util.jsonable import to_jsonable
-
-    written.append(atomic_write_text(out / "results.json",
-                                     json.dumps(to_jsonable(s), indent=2, allow_nan=False) + "\n"))
-    written.append(atomic_write_text(out / "records.csv", records_csv(recs)))
-    return written
+    return written + _write_texts(out, muct_markdown_report(s, plots, command), s, recs)

@@ -1,12 +1,6 @@
-"""Seeded synthetic faces with ground truth, for the evaluation (issue #4).
-
-A face (ranges: :class:`SyntheticConfig`): shape and ``active_action_units`` action units drawn
-uniformly within their fold-free limits (:func:`fold_free_limits`), redrawn while the true mesh
-folds; a random head pose, distance and offset before a pinhole camera; the projected true
-vertices plus Gaussian noise, the jaw-line points on the projected silhouette by default. Face
-``i`` has the ``i``-th child of ``SeedSequence(seed)``, so it is the same however the faces are
-drawn (:class:`SyntheticGenerator`, :func:`generate_face`). The steps in full:
-docs/research/code_notes.md.
+"""Seeded synthetic faces with ground truth, for the evaluation: fold-free random shape and
+expression (:func:`fold_free_limits`), a random pose before a pinhole camera, Gaussian pixel noise;
+face ``i`` has the ``i``-th child of ``SeedSequence(seed)`` (steps: docs/research/code_notes.md).
 """
 
 from __future__ import annotations

@@ -1,59 +1,24 @@
-"""Fit CANDIDE-3 to 2D feature points: Eq. 10 of Grasshof et al.,
-
-    min  Σ_i ‖v′_i − f′_i‖²  +  λ_t · g(T̂)          over the camera, s and a
-
-with ``v̂ = v̄ + S·s + A·a`` (Eq. 1), ``v′`` the projected feature-point model points and ``g``
-the topology prior (Eq. 9, :mod:`candidefit.fit.prior`). The methods (:data:`METHODS
-<candidefit.fit.options.METHODS>`): DLT-S-λ (proposed), DLT-S, DLT-λ, DLT, WP-S and Ahlberg's
-A, A6, A-WP, A6-WP; their procedures are in :mod:`candidefit.fit.procedures`,
-:class:`~candidefit.fit.fitter.Fitter` runs them (docs/estimator.md describes each).
+"""Fit CANDIDE-3 to 2D feature points (Eq. 10 of Grasshof et al.): :func:`fit_landmarks`, one
+:class:`~candidefit.fit.fitter.Fitter` fit; the methods are in :mod:`candidefit.fit.procedures`
+(docs/estimator.md describes each).
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from candidefit.fit.fitter import (
-    COORDINATE_MAX_PX,
-    MIN_RADIUS_PX,
-    MIN_RELATIVE_SPREAD,
-    REFERENCE_RADIUS_PX,
-    Fitter,
-    InitialPoint,
-    effective_lambda,
-)
+from candidefit.fit.fitter import Fitter, InitialPoint, effective_lambda
 from candidefit.fit.options import FitOptions
-from candidefit.fit.procedures import LAMBDA_RELAX_FACTOR, UNFOLD_PATIENCE
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme
 from candidefit.model.candide import CandideModel
 
-__all__ = [
-    "COORDINATE_MAX_PX",
-    "MIN_RADIUS_PX",
-    "MIN_RELATIVE_SPREAD",
-    "REFERENCE_RADIUS_PX",
-    "UNFOLD_PATIENCE",
-    "LAMBDA_RELAX_FACTOR",
-    "Fitter",
-    "effective_lambda",
-    "fit_landmarks",
-    "landmark_cost",
-]
-
-
-def landmark_cost(result: FitResult) -> float:
-    """``Σ‖v′_I − f‖²`` of a result (the data term of Eq. 10), pixels²."""
-    d = result.mesh.projected_landmarks - result.mesh.landmarks
-    return float(np.sum(d * d))
+__all__ = ["Fitter", "effective_lambda", "fit_landmarks"]
 
 
 def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: CandideModel | None = None,
                   options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
                   initial: InitialPoint | None = None, fixed_shape=None, **kwargs) -> FitResult:
-    """Fit CANDIDE-3 to 2D feature points (Eq. 10 with the chosen method): one
-    ``Fitter(model, scheme, options, **kwargs).fit(...)``, its precomputation taken from a bounded
-    cache (:func:`~candidefit.fit.fitter.shared_precomputation`), so a loop costs little more.
+    """Fit CANDIDE-3 to 2D feature points (Eq. 10): ``Fitter(model, scheme, options, **kwargs).fit(...)``
+    with the precomputation cached (:func:`~candidefit.fit.fitter.shared_precomputation`).
 
     Parameters
     ----------
@@ -80,8 +45,7 @@ def fit_landmarks(landmarks, scheme: str | LandmarkScheme = "ibug68", model: Can
     Raises
     ------
     InputError
-        With ``param`` naming the bad argument or option (landmarks not real, of the wrong shape,
-        infinite, beyond ±1e6 px, too close together or on one line, too few for the camera ...).
+        With ``param`` naming the bad argument or option.
 
     Examples
     --------

@@ -1,14 +1,7 @@
-"""Compiled kernels (numba) of the solver's inner loop (Eq. 10): the normal equations of the
-landmarks and of the prior, the block Gauss–Seidel step, the trial state, the prior's value and
-the dynamic contour's match; the only implementation of these steps.
-
-The prior's normal equations use its per-triangle sparsity (:class:`TriangleColumns`: a
-triangle's edges depend on ~7 of the 65 free parameters). Eq. 1 is written here a second time,
-compiled (:func:`interpolate_rows`, :func:`outline_points`), for the few rows the contour moves
-inside a step. Every prior term's residuals are one family per triangle: ``w_k·(n̂_k − n̄_k)``
-and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` (:attr:`PriorTerm.weights
-<candidefit.fit.prior.PriorTerm.weights>`). Kernels are cached on disk (``cache=True``;
-``NUMBA_CACHE_DIR``); tests/test_kernels.py checks each against its plain formula.
+"""Compiled kernels (numba) of the solver's inner loop (Eq. 10): the normal equations of the landmarks
+and of the prior (per-triangle sparse, :class:`TriangleColumns`), the block Gauss–Seidel step, the trial
+state, the prior's value and the dynamic contour's match. Cached on disk (``cache=True``); notes:
+docs/research/code_notes.md; tests/test_kernels.py checks each against its plain formula.
 """
 
 from __future__ import annotations

@@ -1,11 +1,6 @@
-"""The topology prior and the mesh-folding measures.
-
-``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9 of Grasshof et al.): the squared differences of the
-deformed and neutral triangles' unit normals (``v̂`` is linear in the parameters, so the normals'
-derivatives are closed-form). ``e_flip`` counts the triangles turned by more than 90°
-(``n̂_k·n̄_k < 0``), ``e_flipw`` sums their areas. The solver takes a :class:`PriorTerm` by name
-(:data:`PRIORS`, ``FitOptions.prior``): ``normals`` (Eq. 9, default), ``normals-hinge``,
-``area-normals``, ``turn-hinge`` (docs/estimator.md compares them).
+"""The topology prior ``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9) and its relatives (:data:`PRIORS`:
+``normals``, ``normals-hinge``, ``area-normals``, ``turn-hinge``), and the folding measures ``e_flip``
+(triangles turned by more than 90°) and ``e_flipw`` (their area).
 """
 
 from __future__ import annotations

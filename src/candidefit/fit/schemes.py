@@ -1,11 +1,7 @@
-"""Landmark schemes: which feature point corresponds to which CANDIDE-3 vertex.
-
-A :class:`LandmarkScheme` is the set ``I`` of Grasshof et al. Built in: :func:`ibug68`,
-:func:`ibug49` (its 49 inner points, the paper's), :func:`muct68`, :func:`mediapipe468` /
-:func:`mediapipe478` (Face Mesh without / with irises) and :func:`all_vertices` (synthetic
-data); :func:`get_scheme` also reads CSV files (:mod:`candidefit.fit.scheme_csv`).
-docs/landmarks.md gives each table and why each pair is what it is. Model coordinates: x to the
-face's left (viewer's right), y up, z toward the viewer; iBUG "right" is the subject's right.
+"""Landmark schemes (the set ``I`` of Grasshof et al.): which feature point corresponds to which
+CANDIDE-3 vertex. Built in: :func:`ibug68`, :func:`ibug49`, :func:`muct68`, :func:`mediapipe468`,
+:func:`mediapipe478`, :func:`all_vertices`; :func:`get_scheme` also reads CSV files. docs/landmarks.md
+gives each table and why each pair is what it is (model x to the face's left, y up, z to the viewer).
 """
 
 from __future__ import annotations

@@ -1,14 +1,6 @@
-"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block.
-
-The package has one Levenberg–Marquardt step,
-:func:`~candidefit.geometry.gauss_newton.damped_step` (``μ`` ×10 until a trial lowers the cost,
-÷10 after), and two loops around it: this solver (Eq. 10 in the camera and the free
-parameters, needing a :class:`~candidefit.fit.setup.FitSetup`) and
-:func:`~candidefit.geometry.gauss_newton.refine_camera` (a camera alone for fixed model points;
-geometry sits below fit, so it cannot use this solver). The pinhole start
-(``candidefit.geometry.estimation._refine_pinhole``) keeps a loop of its own: a focal length held
-at a bound of its range, a Newton polish at the end and a give-up after 100 steps are rules
-``StoppingRule`` does not have, and moving it would change the digits of every pinhole fit.
+"""The damped Gauss–Newton (Levenberg–Marquardt) solver of Eq. 10, block by block, around the
+package's one LM step :func:`~candidefit.geometry.gauss_newton.damped_step` (why the camera refinement
+and the pinhole start keep loops of their own: docs/research/code_notes.md).
 """
 
 from __future__ import annotations
