@@ -18,6 +18,7 @@ from candidefit.evaluation.consistency import (
     rig_consistency,
 )
 from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
+from candidefit.evaluation.protocol import _pct_lower, estimable_counts
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
 
@@ -111,17 +112,9 @@ def fit_params(records: Sequence) -> list[FitParams]:
     return out
 
 
-def _by_variant(records, variants):
-    return {v: [r for r in records if r.variant == v] for v in variants}
-
-
 def _block(records, variants) -> dict:
-    per = _by_variant(records, variants)
-    return {"faces": len({r.face for r in records}), "variants": {v: variant_stats(per[v]) for v in variants}}
-
-
-def _pct_lower(a, b):
-    return None if a is None or b is None or a == 0 else 100.0 * (a - b) / a
+    return {"faces": len({r.face for r in records}),
+            "variants": {v: variant_stats([r for r in records if r.variant == v]) for v in variants}}
 
 
 def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> dict:
@@ -208,7 +201,6 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
     ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
     ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
     """
-    from candidefit.evaluation.protocol import estimable_counts
     from candidefit.evaluation.synthetic import max_displacement
 
     variants = list(config.variants)

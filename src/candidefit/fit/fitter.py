@@ -45,20 +45,17 @@ MIN_RELATIVE_SPREAD = 1e-6
 REFERENCE_RADIUS_PX = 50.0
 
 def _real_array(value, name: str) -> np.ndarray:
-    """``value`` as a float array: real numbers only (floats, or integers of at least 16 bits);
-    bools, complex numbers, strings, None/objects and 8-bit integers (whose values have likely
-    wrapped around) are an InputError naming ``name``."""
+    """``value`` as a float array (a copy) of floats or integers of 16 bits or more, else InputError naming ``name``."""
     try:
         a = np.asarray(value)
     except (ValueError, TypeError) as exc:  # ragged nesting
         raise InputError(f"{name} must be a numeric array: {exc}", param=name) from None
     kind = a.dtype.kind
     if kind == "f" or (kind in "iu" and a.dtype.itemsize >= 2):
-        return a.astype(float)  # a copy: the caller's array is never aliased
+        return a.astype(float)
+    byte = "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)"
     what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "Python objects",
-            "i": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
-            "u": "8-bit integers (their values may have wrapped around; use int16 or wider, or floats)",
-            }.get(kind, f"values of type {a.dtype}")
+            "i": byte, "u": byte}.get(kind, f"values of type {a.dtype}")
     raise InputError(f"{name} must be real numbers (floats or integers of 16 bits or more), got {what}", param=name)
 
 
@@ -88,31 +85,24 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
 
 
 def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
-    """The RMS radius of the used feature points f (n, 2) (:func:`candidefit.fit.checks.rms_radius`);
-    InputError (``param='landmarks'``) when they are too close together for their coordinates'
-    precision, or (nearly) on one line; names the check and, when one point alone spoils the
-    spread, that point (``indices``: their scheme indices)."""
+    """The RMS radius of the used feature points f (n, 2); InputError (``param='landmarks'``) when
+    they are too close together for their precision or (nearly) on one line, naming the point
+    (``indices``: their scheme indices) when one alone spoils the spread."""
     centred = checks.centred_points(f)
     rho = checks.rms_radius(f, centred)
-    _check_spread_of(f, indices, rho, centred)
-    return rho
-
-
-def _check_spread_of(f: np.ndarray, indices: np.ndarray, rho: float, centred: np.ndarray | None = None) -> None:
-    """:func:`_check_spread` with the RMS radius ``rho`` of ``f`` (and ``f − f̄``, if known)."""
     need = max(MIN_RADIUS_PX, MIN_RELATIVE_SPREAD * float(np.abs(f).max()))
     if not rho >= need:
         raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
                          f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
                          "(check 'spread': are they in pixels?)", param="landmarks")
-    c = (centred if centred is not None else checks.centred_points(f)) / rho  # centred, scaled
+    c = centred / rho
     # the usual case first: the 2x2 scatter's eigenvalues are the squared singular values; its
     # rounding error (~1e-16 of the largest) cannot move a ratio this far above 1e-6 to below it
     (sxx, sxy), (_, syy) = c.T @ c
     half_gap = math.hypot(0.5 * (sxx - syy), sxy)
     lo, hi = 0.5 * (sxx + syy) - half_gap, 0.5 * (sxx + syy) + half_gap
     if hi > 0 and lo > 1e-6 * hi:  # sv[1] / sv[0] > 1e-3
-        return
+        return rho
     sv = np.linalg.svd(c, compute_uv=False)
     if sv[1] <= 1e-6 * sv[0]:
         # one far-off point makes the rest look like a line: name it
@@ -128,6 +118,7 @@ def _check_spread_of(f: np.ndarray, indices: np.ndarray, rho: float, centred: np
         raise InputError("the feature points lie on one line (check 'collinear': the second singular value of "
                          f"the centred points is {sv[1] / sv[0]:.1e} of the first, limit 1e-6); no camera can "
                          "be estimated", param="landmarks")
+    return rho
 
 
 def _check_image_size(image_size) -> tuple[int, int] | None:
@@ -182,12 +173,12 @@ def _check_initial(initial, model: CandideModel) -> None:
 
 
 def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = True) -> float:
-    """The prior weight used for feature points ``f`` (M, 2): ``λ_t·(ρ/ρ_ref)²``.
+    """The prior weight used for feature points ``f`` (M, 2): ``λ_t·(ρ/ρ_ref)²`` (ρ their RMS radius,
+    ``ρ_ref`` = :data:`REFERENCE_RADIUS_PX`), so that one ``λ_t`` means one trade-off at any face size.
 
-    Dividing Eq. 10 by ``(ρ/ρ_ref)²`` expresses the landmark term in pixels of the reference
-    face (RMS radius ``ρ_ref`` = :data:`REFERENCE_RADIUS_PX`), so the same ``λ_t`` means the
-    same trade-off for a face 40 px or 400 px wide; the minimiser is that of
-    ``Σ‖v′ − f‖² + λ_t·(ρ/ρ_ref)²·g``.
+    >>> import numpy as np
+    >>> effective_lambda(np.array([[0.0, 0.0], [100.0, 0.0]]), 10.0)  # ρ = 50 px: λ_t itself
+    10.0
     """
     if not scale_invariant:
         return float(lambda_t)
@@ -195,8 +186,6 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
     c = f - np.add.reduce(f, axis=0) / n  # f.mean(axis=0), the same digits, without np.mean's overhead
     rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / n
     return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
-
-
 
 
 #: How many precomputations :func:`shared_precomputation` keeps (the most recently used).
@@ -431,13 +420,9 @@ class Fitter:
         numeric: list[str] = []
         problem = posed.problem
         with checks.numeric_warnings(numeric):
-            state = self._run(problem)
+            state = PROCEDURES[self.method.procedure](problem)
             measured = _measures(problem, state)
         return _outcome(problem, state, measured, numeric, t_start, posed.rho)
-
-    def _run(self, problem: Problem) -> FitState:
-        """The method's procedure."""
-        return PROCEDURES[self.method.procedure](problem)
 
 
 class Fitters:
@@ -471,14 +456,8 @@ class Fitters:
                       options: FitOptions | None = None, image_size: tuple[int, int] | None = None,
                       initial: InitialPoint | None = None, fixed_shape=None, experiment: Experiment | None = None,
                       **kwargs) -> FitResult:
-        """:func:`candidefit.fit.fitting.fit_landmarks` through these Fitters (``model``, if
-        given, must be this object's model; ``experiment``: as :class:`Fitter`'s).
-
-        Raises
-        ------
-        InputError
-            ``model`` is another model, or as :func:`~candidefit.fit.fitting.fit_landmarks`.
-        """
+        """:func:`candidefit.fit.fitting.fit_landmarks` through these Fitters; InputError also when
+        ``model`` is given and not this object's model."""
         if model is not None and model is not self.model:
             raise InputError("model must be the model these Fitters were made for", param="model")
         fitter = self.get(scheme, options, experiment=experiment, **kwargs)

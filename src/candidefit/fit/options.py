@@ -201,8 +201,7 @@ class FitOptions:
         if m.procedure == "linear" and self.camera not in (None, m.camera):
             raise InputError(f"method {m.name} has its own (linear orthographic) camera; "
                              "camera does not apply", param="camera")
-        lam = _in_range(self.lambda_t, "lambda_t", 0.0 <= _real_option(self.lambda_t, "lambda_t") <= LAMBDA_T_MAX,
-                        f"[0, {LAMBDA_T_MAX:g}]")
+        lam = _number(self.lambda_t, "lambda_t")
         lc = check_lambda_c(self.lambda_c)
         _check_choice(self.contour, CONTOUR_MODES, "contour")
         focal = self.focal_length
@@ -213,7 +212,7 @@ class FitOptions:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not (1 <= n <= MAX_ITERATIONS_MAX):
             raise InputError(f"max_iterations must be a whole number in [1, {MAX_ITERATIONS_MAX}], got {n!r}",
                              param="max_iterations")
-        tol = _in_range(self.tol, "tol", 0.0 <= _real_option(self.tol, "tol") < 1.0, "[0, 1)")
+        tol = _number(self.tol, "tol", 1.0, closed=False)
         _check_choice(self.prior, PRIOR_NAMES, "prior")
         if not isinstance(self.scale_invariant, (bool, np.bool_)):
             raise InputError(f"scale_invariant must be True or False, got {self.scale_invariant!r}",
@@ -248,22 +247,17 @@ class Experiment:
 
     def validated(self) -> Experiment:
         """The settings as floats; InputError naming the first bad one."""
-        floor, hinge = self.lambda_floor, self.hinge_weight
-        if floor is not None:
-            floor = _in_range(floor, "lambda_floor", 0.0 <= _real_option(floor, "lambda_floor") <= LAMBDA_T_MAX,
-                              f"[0, {LAMBDA_T_MAX:g}]")
-        if hinge is not None:
-            hinge = _in_range(hinge, "hinge_weight", _real_option(hinge, "hinge_weight") >= 0, "[0, inf)")
-        lam_s = _in_range(self.lambda_s, "lambda_s", 0.0 <= _real_option(self.lambda_s, "lambda_s") <= LAMBDA_T_MAX,
-                          f"[0, {LAMBDA_T_MAX:g}]")
-        return Experiment(floor, lam_s, hinge)
+        floor = None if self.lambda_floor is None else _number(self.lambda_floor, "lambda_floor")
+        hinge = None if self.hinge_weight is None else _number(self.hinge_weight, "hinge_weight", math.inf, False)
+        return Experiment(floor, _number(self.lambda_s, "lambda_s"), hinge)
 
 
-def _in_range(value, name: str, ok: bool, interval: str) -> float:
-    """``value`` as a float if ``ok``, else InputError "name must be a number in interval"."""
-    if not ok:
-        raise InputError(f"{name} must be a number in {interval}, got {value!r}", param=name)
-    return float(value)
+def _number(value, name: str, hi: float = LAMBDA_T_MAX, closed: bool = True) -> float:
+    """``value`` as a float in ``[0, hi]`` (``[0, hi)`` unless ``closed``), else InputError naming ``name``."""
+    v = _real_option(value, name)
+    if not (v >= 0.0 and (v <= hi if closed else v < hi)):
+        raise InputError(f"{name} must be a number in [0, {hi:g}{']' if closed else ')'}, got {value!r}", param=name)
+    return v
 
 
 def _check_choice(value, choices: tuple[str, ...], name: str) -> None:

@@ -278,11 +278,7 @@ IBUG68_NAMES: tuple[str, ...] = _ibug68_names()
 #: mouth corners 60, 64 left out).
 IBUG49_FROM_IBUG68: tuple[int, ...] = tuple(list(range(17, 60)) + [61, 62, 63, 65, 66, 67])
 
-# The verified iBUG-68 <-> CANDIDE-3 table: (iBUG point, vertex). Started from the 46 pairs of
-# ../shared/landmarks/ibug68_to_candide3.csv and checked against the mesh, the model's animation
-# units, the annotated photos and the Surrey Face Model's iBUG mapping (docs/landmarks.md gives
-# the reason for each change): 31, 35, 38, 40, 43, 47 corrected; 50, 52, 61, 63, 65, 67 added;
-# 32, 34 dropped (no vertex between the nostril end and the subnasale).
+# The iBUG-68 <-> CANDIDE-3 table: (iBUG point, vertex); each pair's reason: docs/research/landmarks.md.
 _IBUG68_PAIRS: tuple[tuple[int, int], ...] = (
     # jaw / face outline (contour points; approximate, they slide with head pose)
     (0, 62), (2, 61), (4, 63), (7, 65), (8, 10), (9, 32), (12, 30), (14, 28), (16, 29),
@@ -346,12 +342,8 @@ def _muct68_names() -> tuple[str, ...]:
 #: convention, so "left eye" is the subject's right eye, at negative model x).
 MUCT68_NAMES: tuple[str, ...] = _muct68_names()
 
-# The MUCT-68 <-> CANDIDE-3 table: (MUCT point, vertex), viewer's left = subject's right =
-# negative model x. Checked on the mean frontal MUCT shape and the mesh's front view, against
-# what the units move, and by fits to the 500 frontal MUCT faces (docs/landmarks.md, "The
-# muct68 table"). Pupils (31, 36), the brows' inner top/lower points (17, 19, 23, 25), the
-# nose's side and alar-top points (37-39, 43-45), the lower lip's outer side points (55, 59),
-# the point between the lips (66) and the odd outline points (1, 3, 5, 9, 11, 13) have no vertex.
+# The MUCT-68 <-> CANDIDE-3 table: (MUCT point, vertex), viewer's left = subject's right = negative
+# model x; the points left out and each pair's reason: docs/research/landmarks.md.
 _MUCT68_PAIRS: tuple[tuple[int, int], ...] = (
     # face outline (contour points; they slide along the silhouette)
     (0, 62), (2, 61), (4, 63), (6, 65), (7, 10), (8, 32), (10, 30), (12, 28), (14, 29),
@@ -369,13 +361,9 @@ _MUCT68_PAIRS: tuple[tuple[int, int], ...] = (
     (60, 84), (61, 40), (62, 83), (63, 81), (64, 87), (65, 82),
 )
 _MUCT_OUTLINE = range(15)
-# The MUCT points that lie between two vertices: point -> (second vertex v_b, t), the model point
-# being (1 − t)·v_a + t·v_b with v_a the point's vertex in _MUCT68_PAIRS. t was fitted (DLT-S-λ,
-# least squares on the residuals, mirror partners together, until it settled) on the frontal
-# faces of the even-numbered MUCT subjects and checked on the odd ones (docs/landmarks.md):
-# the eye corners lie inside CANDIDE-3's eye on the corner-to-corner line (MUCT's marked eye is
-# 0.37 pupil distances wide, CANDIDE-3's 0.60), the upper lip's side points towards the corners,
-# the lower lip's towards its middle, the nostrils towards the alae.
+# The MUCT points between two vertices: point -> (second vertex v_b, t), the model point being
+# (1 − t)·v_a + t·v_b; t fitted on the even-numbered subjects, checked on the odd ones
+# (docs/research/landmarks.md, "Points between two vertices").
 _MUCT68_EDGES: dict[int, tuple[int, float]] = {
     27: (56, 0.20), 32: (23, 0.20),  # outer eye corners, towards the inner corner
     29: (53, 0.18), 34: (20, 0.18),  # inner eye corners, towards the outer corner
@@ -395,15 +383,9 @@ def muct68() -> LandmarkScheme:
     return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES, v2, t)
 
 
-# The MediaPipe Face Mesh <-> CANDIDE-3 table: (Face Mesh landmark, vertex). Built by
-# docs/scripts/mediapipe_table.py from MediaPipe's canonical face model (../shared/mediapipe,
-# Apache 2.0) aligned to CANDIDE-3: pairs within one anatomical structure (each lip row, each
-# eye's lid margin, brow and iris, the jaw outline) by the least-distance one-to-one assignment,
-# nine anatomical anchors fixed (docs/landmarks.md, "The mediapipe478 table" gives each pair's
-# region and distance). Points 468-477 are the irises (Face Mesh with refine_landmarks): the
-# nose-side rim points 469 and 476 carry the eyeball vertices 74 and 72 (one pair per eye: two
-# or more scaled the eyeball into the lids and folded lid triangles on turned faces), the only
-# observations of the vertices that FAP 23-30 (gaze, pupil) move.
+# The MediaPipe Face Mesh <-> CANDIDE-3 table: (Face Mesh landmark, vertex), built by
+# docs/scripts/mediapipe_table.py (docs/research/landmarks.md, "The mediapipe478 table"); the iris
+# rim points 469 and 476 carry the eyeball vertices 74 and 72, one pair per eye.
 _MEDIAPIPE_PAIRS: tuple[tuple[int, int], ...] = (
     (0, 7), (1, 5), (2, 6), (8, 3), (13, 87), (14, 40), (17, 8), (18, 9), (23, 57), (26, 110),
     (29, 96), (33, 53), (37, 66), (39, 80), (52, 51), (55, 50), (56, 104), (60, 76), (61, 64),
