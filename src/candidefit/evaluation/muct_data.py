@@ -88,15 +88,8 @@ class MuctName:
         return None if self.mark.isdigit() else self.mark == "g"
 
     @property
-    def shot(self) -> tuple[int, str, str, bool]:
-        """(subject, session, mark, mirrored): the faces of one moment, one per camera (names
-        that differ only in the camera letter)."""
-        return (self.subject, self.session, self.mark, self.mirrored)
-
-    @property
     def view(self) -> tuple[int, str, str, str]:
-        """(subject, session, mark, camera): a face and its mirrored copy share it (names that
-        differ only in ``i``/``ir``)."""
+        """(subject, session, mark, camera): shared by a face and its mirrored copy."""
         return (self.subject, self.session, self.mark, self.camera)
 
 

@@ -62,8 +62,6 @@ NOISE_SWEEP = (0.0, 0.5, 1.0, 2.0, 4.0)
 LAMBDA_T_SWEEP_VARIANTS = ("DLT-S-lambda",)
 LAMBDA_C_SWEEP_VARIANTS = ("DLT-S", "DLT-S-lambda")
 NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
-#: Variants drawn per face (the paper's Fig. 5).
-PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
 DATA_KINDS = ("synthetic", "real", "muct")
 #: The groups of real faces, in report order.
 REAL_GROUPS = ("annotated", "dlib")

@@ -74,8 +74,6 @@ class SyntheticConfig:
         for name in ("shape_amplitude", "animation_amplitude", "yaw_range", "pitch_range",
                      "roll_range", "offset_range", "noise_px"):
             finite_nonneg(name)
-        if self.noise_px < 0:
-            raise InputError(f"noise_px must be >= 0 pixels, got {self.noise_px}", param="noise_px")
         lo, hi = self.distance_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"distance_range must satisfy 0 < low <= high, got {self.distance_range}")
