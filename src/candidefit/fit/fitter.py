@@ -420,9 +420,13 @@ class Fitter:
         numeric: list[str] = []
         problem = posed.problem
         with checks.numeric_warnings(numeric):
-            state = PROCEDURES[self.method.procedure](problem)
+            state = self._run(problem)
             measured = _measures(problem, state)
         return _outcome(problem, state, measured, numeric, t_start, posed.rho)
+
+    def _run(self, problem: Problem) -> FitState:
+        """The method's procedure (the tests replace it to inject failures)."""
+        return PROCEDURES[self.method.procedure](problem)
 
 
 class Fitters:
