@@ -86,8 +86,7 @@ class FitSetup:
         """An orthonormal basis (P, 3) of the centred mean-shape points of the pairs: ``f − f̄``
         minus its projection on it is the residual of the best affine camera of the mean face
         (:func:`candidefit.fit.checks.outlier_checks`); made once per setup."""
-        v = self.model.vertices
-        X = (1.0 - self.edge_t)[:, None] * v[self.vertex_indices] + self.edge_t[:, None] * v[self.edge_vertices]
+        X = self.scheme.pair_points(self.model.vertices)
         return np.linalg.qr(X - X.mean(axis=0))[0]
 
     @property
@@ -125,15 +124,10 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     if fix_shape:
         est_s = est_s[:0]
     candidates: list[np.ndarray]  # the blocks before the empty ones are dropped
-    if method.joint:
-        # Ahlberg: everything jointly, then the action parameters with the shape fixed
-        candidates = [np.concatenate([est_s, est_a]), est_a]
-        sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
-        an = replace(an, subsets=(an.estimable,) if an.estimable else ())
-    elif method.subsets:
+    if method.subsets:
         candidates = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
-    else:
-        candidates = [np.concatenate([est_s, est_a])]
+    else:  # one block; Ahlberg's (joint) then the action parameters with the shape fixed
+        candidates = [np.concatenate([est_s, est_a])] + ([est_a] if method.joint else [])
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
     blocks = tuple(b.astype(np.int64) for b in candidates if b.size)
