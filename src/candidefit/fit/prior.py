@@ -141,16 +141,9 @@ class TopologyPrior:
 # The prior terms the solver can use (FitOptions.prior)
 # ------------------------------------------------------------------------------------------
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
     """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""
-    c = _cross(e1, e2)
+    c = np.cross(e1, e2)
     nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
     return c / nrm[:, None], nrm
 
