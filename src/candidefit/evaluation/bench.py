@@ -154,16 +154,10 @@ def one_cpu() -> Iterator[int | None]:
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
                   progress=None, eos_dir: Path | None = None, jobs=(1, 2),
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
-    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (``n`` faces of
-    ``seed``, each the median of ``repeat`` fits; ``progress(name)`` after each method), the
-    ``fit_many`` throughput with ``jobs`` workers (:func:`fit_many_throughput`; empty: skipped) and,
-    with ``eos_dir``, eos's times (:func:`run_eos_on_faces`).
-
-    Returns the settings and load average; per method ``cpu_ms_median``, ``cpu_ms_p90``,
-    ``wall_ms_median``, ``wall_ms_p90``, ``ms_median``/``ms_p90`` (the CPU figures again),
-    ``mse_px2_mean``, ``e_flip_mean``; the DLT-S-lambda (``proposed_*``, also with
-    ``contour='fixed'``) and A6-WP (``reference_ms_median``) medians; the head pose's
-    (:func:`_timed_pose`); ``fit_many_*``; eos's (None without eos) and its ratios to DLT-S-lambda.
+    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (:func:`_timed_fits`;
+    ``progress(name)`` after each method), with DLT-S-lambda's (``proposed_*``, also with the fixed
+    contour), A6-WP's (``reference_ms_median``), the head pose's (:func:`_timed_pose`), the ``fit_many``
+    throughput with ``jobs`` workers (empty: skipped) and, with ``eos_dir``, eos's and their ratios.
     """
     from threadpoolctl import threadpool_limits
 
@@ -307,11 +301,9 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
 
 def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe", max_frames: int | None = None,
                         method: str = PROPOSED, detect_scale: str | float = "auto") -> dict:
-    """Frames per second of ``track`` on a video per stage (``decode``, ``detection``,
-    ``landmarks``, ``fit``, ``rest``, ``total``), running
-    :func:`candidefit.photo.tracking.track_video` as ``candidefit track --detector DETECTOR
-    --no-video`` does into a temporary folder (``decode`` timed by a separate decode-only pass);
-    with the CPU time of the whole run. Raises ``Interrupted`` when SIGINT/SIGTERM stopped it.
+    """Frames per second of :func:`~candidefit.photo.tracking.track_video` (without the video) per stage
+    (``decode``, by a decode-only pass, ``detection``, ``landmarks``, ``fit``, ``rest``, ``total``) and
+    the run's CPU time. Raises ``Interrupted`` when SIGINT/SIGTERM stopped it.
     """
     import tempfile
 

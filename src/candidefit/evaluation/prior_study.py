@@ -159,9 +159,8 @@ def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequ
 # ------------------------------------------------------------------------------------------
 
 class _StudyWorker:
-    """What each worker of the study holds (the ``state`` of
-    :func:`candidefit.util.workers.map_in_workers`, made once in this process): the model, its
-    Fitters, the two schemes and the three sets of faces (module docstring)."""
+    """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
+    Fitters, the two schemes and the three sets of faces."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path,
                  n_frontal: int):
@@ -180,10 +179,8 @@ class _StudyWorker:
         self.fitters = Fitters(model)
 
     def fit_muct(self, face, kw):
-        """The fit of one MUCT face with the options ``kw``, as ``candidefit evaluate --data muct``
-        fits it: the per-face sub-scheme of its available points and its landmarks with the
-        unavailable points left NaN (not 0: a point at 0,0 would count in the face size of the
-        scale-invariant prior weight, Eq. 9's effective ``λ_t``, and so in the fit)."""
+        """The fit of one MUCT face with the options ``kw``, as the MUCT evaluation fits it: the
+        sub-scheme of its available points, the others NaN (a 0,0 point would count in the face size)."""
         return self.fitters.fit_landmarks(face.landmarks, face.scheme(self.muct), self.model,
                                           image_size=face.image_size, **kw)
 

@@ -411,18 +411,10 @@ def _real_detector(detector, warn):
 
 def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder's photos (:func:`folder_photos`, by name): the ``annotated``
-    group (a photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face
-    ``fit --all-faces`` would fit, named ``einstein.jpg#0``, ``#1``, ...).
-
-    ``detector``: "auto" (dlib), a LandmarkDetector, or None (no ``dlib`` group). ``warn``
-    (default :func:`warnings.warn`) receives one line per skipped file and one if the ``dlib``
-    group is skipped.
-
-    Raises
-    ------
-    InputError
-        A malformed ``.pts``, or no annotated photo.
+    """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
+    photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
+    dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
+    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo.
     """
     import warnings
 
@@ -485,9 +477,7 @@ class _EvaluationWorker:
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
     """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``: the face made (synthetic: from its seed) and every configuration fitted
-    (the worker's first face twice, timed the second time: ``time_ms`` is the time of a fit, not
-    of loading the kernels)."""
+    fit configurations)``; the worker's first face is fitted twice, timed the second time."""
     kind, index, payload, scheme, syn_config, configs = task
     face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
     if not worker.warmed:  # the worker's first face once untimed: its first fits load the kernels
@@ -710,11 +700,8 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
 
 
 def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
-    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md).
-
-    ``variants``, ``sweeps`` and ``comparison`` pool all faces; on real data ``groups`` maps
-    each group present (``annotated``, ``dlib``) to the same three for its faces alone (and
-    its ``faces``)."""
+    """The JSON object of ``candidefit evaluate --json`` (docs/evaluation.md): ``variants``, ``sweeps``
+    and ``comparison`` over all faces, on real data also per group in ``groups``."""
     synthetic = config.data == "synthetic"
     block = _block(records, config)
     out = {
