@@ -205,20 +205,16 @@ def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: 
 
 @functools.lru_cache(maxsize=1)
 def _thread_controller(n_modules: int):
-    """threadpoolctl's controller of the BLAS libraries of this process, made again only when
-    ``n_modules`` (``len(sys.modules)``) changed: a BLAS library comes with an imported extension
-    module, and listing the loaded libraries takes ~20 ms, too long to do per fit."""
+    """threadpoolctl's controller of this process's BLAS libraries (~20 ms to make), made again only
+    when ``n_modules`` (``len(sys.modules)``: a new BLAS comes with a new module) changed."""
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()
 
 
 class Fitter:
-    """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10).
-
-    The options and scheme are validated and the setup (subsets ``U_k``, prior, contour
-    candidates) computed once, when the Fitter is made (shared with equal Fitters:
-    :func:`shared_precomputation`).
+    """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10), the setup
+    computed once (shared with equal Fitters: :func:`shared_precomputation`).
 
     Parameters
     ----------
@@ -318,13 +314,11 @@ class Fitter:
         self.close()
 
     def fit_many(self, batch: Iterable, jobs: int | None = None) -> list[FitResult]:
-        """Fit many faces (landmark arrays, or ``(landmarks, image_size)`` tuples) in worker
-        processes: the held ones (:meth:`start_workers`), else ``jobs`` started for this call (1 or
-        None without held workers: this process).
+        """Fit many faces (landmark arrays, or ``(landmarks, image_size)`` tuples) in the held workers
+        (:meth:`start_workers`), else ``jobs`` started for this call (1 or None: this process).
 
-        Returns the results in input order, those of ``[fit(x) for x in batch]`` for any ``jobs`` (but
-        ``time_s``); raises the first bad input's InputError, or CandidefitError when a worker died
-        (the held workers are then closed).
+        Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs``; raises the first bad input's
+        InputError, or CandidefitError when a worker died (the held workers are then closed).
         """
         from candidefit.util.workers import WorkerPool, check_jobs, chunk_size_for
 
@@ -346,10 +340,8 @@ class Fitter:
             return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
 
     def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
-        """The results of fit_many's ``items`` from ``parts``, the packed chunks (of ``size``
-        items, :func:`_fit_chunk`) as ``(chunk number, [packed])`` in any order: each made as its
-        chunk arrives (while the workers fit the next), put in input order; the first bad input
-        (in input order) raised once all are in."""
+        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [packed])``
+        of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
         from contextlib import closing
 
         prep = self._prepared_for(False)
@@ -430,15 +422,8 @@ class Fitter:
 
 
 class Fitters:
-    """The Fitters of one model for many (scheme, options) pairs, each made at its first use and
-    kept by this object: a caller that fits many faces (an evaluation, a video) holds one, so
-    that fits with the same scheme and options share one precomputed setup.
-
-    Parameters
-    ----------
-    model : CandideModel, optional
-        Default: :func:`candidefit.model.lookup.load_model`.
-    """
+    """The Fitters of one model (default: :func:`candidefit.model.lookup.load_model`) for many
+    (scheme, options) pairs, each made at its first use and kept."""
 
     def __init__(self, model: CandideModel | None = None):
         self.model = load_model() if model is None else model

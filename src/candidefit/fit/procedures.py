@@ -1,8 +1,6 @@
-"""The procedures of the methods (``Method.procedure``), each from a :class:`Problem` to a
-:class:`FitState`: ``alternating`` (Grasshof et al.: the camera and the subsets ``U_k`` in turn,
-Eq. 10), ``joint`` (Ahlberg & Forchheimer 2003, Eq. 8: camera and parameters in one damped
-Gauss–Newton problem, then with the shape fixed) and ``linear`` (Ahlberg 2001, Eq. 5: one linear
-least-squares solve, then with the shape fixed).
+"""The procedures of the methods (``Method.procedure``), each from a :class:`Problem` to a :class:`FitState`:
+``alternating`` (Grasshof et al., Eq. 10), ``joint`` (Ahlberg & Forchheimer 2003, Eq. 8) and ``linear``
+(Ahlberg 2001, Eq. 5).
 """
 
 from __future__ import annotations
@@ -209,11 +207,9 @@ def _continuation(pb: Problem, solver: _Solver, run: tuple, best: tuple, it: int
 
 
 def linear(pb: Problem) -> FitState:
-    """Ahlberg's Eq. 5: ``ṽ = Q̃·v̄ + D·v̄ + S·s + A·a + u`` in normalised image coordinates,
-    orthographic (z dropped); one linear least-squares solve of everything, then one with the
-    shape fixed. The history holds the linear model's landmark cost after each solve; the
-    camera is the best weak-perspective camera of the fitted model points (closed form, then
-    refined on the reprojection error), so that its projections are the reported ones."""
+    """Ahlberg's Eq. 5: ``ṽ = Q̃·v̄ + D·v̄ + S·s + A·a + u`` in normalised image coordinates, orthographic;
+    one linear least-squares solve of everything, then one with the shape fixed (the history: the linear
+    model's cost after each); the camera: the best weak-perspective one of the fitted model points."""
     setup, f = pb.setup, pb.f
     vi = setup.vertex_indices
     ks = setup.n_shape

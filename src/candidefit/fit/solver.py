@@ -43,14 +43,10 @@ _MAX_TRIES = 8
 # ------------------------------------------------------------------------------------------
 
 class _Solver:
-    """Minimises Eq. 10: Gauss–Newton outer iterations, each sweeping the blocks in turn.
-
-    Each outer iteration linearises the landmark residuals and the prior (Eq. 9) in all free
-    parameters (analytic Jacobians), forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
-    subsets ``U_k``, each with the camera parameters) in turn, each with the others at their
-    latest values (block Gauss–Seidel); the step is accepted only if the non-linear cost
-    decreases, else ``μ`` grows tenfold. With ``lambda_s > 0`` (a method with a prior) Eq. 10
-    gets the shape ridge ``λ_s·Σ_j d_j²·s_j²`` (``Experiment.lambda_s``).
+    """Minimises Eq. 10 (plus the shape ridge ``λ_s·Σ_j d_j²·s_j²`` when ``lambda_s > 0``): each outer
+    iteration linearises landmarks and prior, forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
+    subsets ``U_k``, each with the camera) in turn (block Gauss–Seidel), keeping a step only if the cost
+    falls (else ``μ`` ×10).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
