@@ -36,7 +36,11 @@ FIT_MANY_FACES = 1000
 
 
 def median_p90(values) -> tuple[float, float]:
-    """Median and 90th percentile (the sorted value at ``min(n - 1, floor(0.9 n))``) of one or more ``values``."""
+    """Median and 90th percentile (the sorted value at ``min(n - 1, floor(0.9 n))``) of one or more ``values``.
+
+    >>> median_p90(range(1, 11))
+    (5.5, 10.0)
+    """
     v = sorted(float(x) for x in values)
     if not v:
         raise ValueError("values must not be empty")

@@ -94,8 +94,12 @@ class MuctName:
 
 
 def parse_muct_name(name: str) -> MuctName | None:
-    """The parts of ``name`` (e.g. ``'ir012sc-mg'``, ``'i001se-m2'``), or None if it does not
-    follow ``iSSSLC-GX``."""
+    """The parts of ``name``, or None if it does not follow ``iSSSLC-GX``.
+
+    >>> n = parse_muct_name("ir012sc-mg")
+    >>> n.mirrored, n.subject, n.session, n.camera, n.glasses
+    (True, 12, 's', 'c', True)
+    """
     m = _NAME.match(name)
     if m is None:
         return None

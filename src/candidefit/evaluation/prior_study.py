@@ -285,10 +285,10 @@ def _plot(study: dict, path: Path) -> None:
     rows = study["rows"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     priors = list(dict.fromkeys(r["prior"] for r in rows if r["prior"] is not None))
-    panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras", 1.0),
-              ("vertex_mse", "synthetic vertex_mse (model units²)", 1.0),
-              ("identity_spread", "identity spread (lower: more consistent)", 1.0))
-    for ax, (key, label, _) in zip(axes, panels, strict=True):
+    panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras"),
+              ("vertex_mse", "synthetic vertex_mse (model units²)"),
+              ("identity_spread", "identity spread (lower: more consistent)"))
+    for ax, (key, label) in zip(axes, panels, strict=True):
         for prior in priors:
             pts = [r for r in rows if r["prior"] == prior and not _special(r)]
             ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)
