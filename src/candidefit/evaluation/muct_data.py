@@ -1,11 +1,6 @@
-"""The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data.
-
-``../shared/muct/muct68.csv``: per face ``name``, ``tag`` and the first 68 points in pixels of a
-480 × 640 image (``0,0``: unavailable). A name is ``iSSSLC-GX`` (``ir``: the mirrored copy;
-subject, session letter, camera ``a``-``e``, gender, glasses mark; :class:`MuctName`).
-:func:`read_muct` reads it (unavailable points NaN, malformed rows skipped with one warning and
-counted); :func:`mirror_landmarks` / :func:`mirror_face` mirror a face in the same point order;
-:func:`select_faces` and :func:`paper_protocol_faces` pick the evaluation's subsets.
+"""The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data: :func:`read_muct`
+(``0,0`` points NaN, malformed rows skipped and counted), face names ``iSSSLC-GX`` (:class:`MuctName`),
+mirroring and the evaluation's subsets (:func:`select_faces`, :func:`paper_protocol_faces`).
 """
 
 from __future__ import annotations
@@ -93,21 +88,18 @@ class MuctName:
         return None if self.mark.isdigit() else self.mark == "g"
 
     @property
-    def shot(self) -> tuple[int, str, str, bool]:
-        """(subject, session, mark, mirrored): the faces of one moment, one per camera (names
-        that differ only in the camera letter)."""
-        return (self.subject, self.session, self.mark, self.mirrored)
-
-    @property
     def view(self) -> tuple[int, str, str, str]:
-        """(subject, session, mark, camera): a face and its mirrored copy share it (names that
-        differ only in ``i``/``ir``)."""
+        """(subject, session, mark, camera): shared by a face and its mirrored copy."""
         return (self.subject, self.session, self.mark, self.camera)
 
 
 def parse_muct_name(name: str) -> MuctName | None:
-    """The parts of ``name`` (e.g. ``'ir012sc-mg'``, ``'i001se-m2'``), or None if it does not
-    follow ``iSSSLC-GX``."""
+    """The parts of ``name``, or None if it does not follow ``iSSSLC-GX``.
+
+    >>> n = parse_muct_name("ir012sc-mg")
+    >>> n.mirrored, n.subject, n.session, n.camera, n.glasses
+    (True, 12, 's', 'c', True)
+    """
     m = _NAME.match(name)
     if m is None:
         return None

@@ -1,11 +1,6 @@
-"""The prior study (issue #9): every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t``
-sweep with DLT-S-λ (and the continuations and shape ridges of :data:`CONTINUATIONS` and
-:data:`SHAPE_RIDGE`, research settings passed as an :class:`~candidefit.fit.options.Experiment`),
-next to A6-WP and DLT, on 104 frontal MUCT faces (the paper's protocol), every face of every
-``subject_step``-th MUCT subject and seeded synthetic faces: the frontal MSE, fold-free
-fractions, identity spread and ICC, and ``vertex_mse`` (docs/research/code_notes.md,
-docs/research/priors.md). :func:`write_prior_study` writes the JSON, the Markdown table and the
-Pareto plot.
+"""The prior study: every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t`` sweep with
+DLT-S-λ (and :data:`CONTINUATIONS`, :data:`SHAPE_RIDGE`), beside A6-WP and DLT, on MUCT and synthetic
+faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md).
 """
 
 from __future__ import annotations
@@ -164,9 +159,8 @@ def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequ
 # ------------------------------------------------------------------------------------------
 
 class _StudyWorker:
-    """What each worker of the study holds (the ``state`` of
-    :func:`candidefit.util.workers.map_in_workers`, made once in this process): the model, its
-    Fitters, the two schemes and the three sets of faces (module docstring)."""
+    """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
+    Fitters, the two schemes and the three sets of faces."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path,
                  n_frontal: int):
@@ -185,10 +179,8 @@ class _StudyWorker:
         self.fitters = Fitters(model)
 
     def fit_muct(self, face, kw):
-        """The fit of one MUCT face with the options ``kw``, as ``candidefit evaluate --data muct``
-        fits it: the per-face sub-scheme of its available points and its landmarks with the
-        unavailable points left NaN (not 0: a point at 0,0 would count in the face size of the
-        scale-invariant prior weight, Eq. 9's effective ``λ_t``, and so in the fit)."""
+        """The fit of one MUCT face with the options ``kw``, as the MUCT evaluation fits it: the
+        sub-scheme of its available points, the others NaN (a 0,0 point would count in the face size)."""
         return self.fitters.fit_landmarks(face.landmarks, face.scheme(self.muct), self.model,
                                           image_size=face.image_size, **kw)
 
@@ -293,10 +285,10 @@ def _plot(study: dict, path: Path) -> None:
     rows = study["rows"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     priors = list(dict.fromkeys(r["prior"] for r in rows if r["prior"] is not None))
-    panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras", 1.0),
-              ("vertex_mse", "synthetic vertex_mse (model units²)", 1.0),
-              ("identity_spread", "identity spread (lower: more consistent)", 1.0))
-    for ax, (key, label, _) in zip(axes, panels, strict=True):
+    panels = (("cameras_fold_free", "fold-free fraction, all MUCT cameras"),
+              ("vertex_mse", "synthetic vertex_mse (model units²)"),
+              ("identity_spread", "identity spread (lower: more consistent)"))
+    for ax, (key, label) in zip(axes, panels, strict=True):
         for prior in priors:
             pts = [r for r in rows if r["prior"] == prior and not _special(r)]
             ax.plot([r["frontal_mse"] for r in pts], [r[key] for r in pts], "o-", label=prior)

@@ -1,12 +1,6 @@
-"""The evaluation (issue #4): every variant of the paper on synthetic, real and MUCT faces.
-
-Every *fit configuration* (:class:`FitConfig`: variant, λ_t, λ_c, noise) is run once per face;
-one :class:`FitRecord` per (face, configuration) holds the metrics (``mse_px2``, ``e_flip``,
-``e_flipw``; synthetic: ``noise_floor``, ``vertex_mse`` after similarity alignment,
-``neutral_vertex_mse``, ``shape_param_rmse``, ``animation_param_rmse``), a failed fit is recorded,
-never dropped; :func:`summarise` makes the JSON of ``candidefit evaluate --json``. Faces run in
-worker processes with one seed each, so the results (but the times) are the same for any
-``jobs``. docs/research/code_notes.md defines the metrics and groups.
+"""The evaluation: every variant of the paper on synthetic, real and MUCT faces, one
+:class:`FitRecord` per face and :class:`FitConfig` (a failed fit recorded, never dropped), summarised
+by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics).
 """
 
 from __future__ import annotations
@@ -68,8 +62,6 @@ NOISE_SWEEP = (0.0, 0.5, 1.0, 2.0, 4.0)
 LAMBDA_T_SWEEP_VARIANTS = ("DLT-S-lambda",)
 LAMBDA_C_SWEEP_VARIANTS = ("DLT-S", "DLT-S-lambda")
 NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
-#: Variants drawn per face (the paper's Fig. 5).
-PER_FACE_VARIANTS = ("A-WP", "DLT-S", "DLT-S-lambda")
 DATA_KINDS = ("synthetic", "real", "muct")
 #: The groups of real faces, in report order.
 REAL_GROUPS = ("annotated", "dlib")
@@ -420,18 +412,10 @@ def _real_detector(detector, warn):
 
 def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder's photos (:func:`folder_photos`, by name): the ``annotated``
-    group (a photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face
-    ``fit --all-faces`` would fit, named ``einstein.jpg#0``, ``#1``, ...).
-
-    ``detector``: "auto" (dlib), a LandmarkDetector, or None (no ``dlib`` group). ``warn``
-    (default :func:`warnings.warn`) receives one line per skipped file and one if the ``dlib``
-    group is skipped.
-
-    Raises
-    ------
-    InputError
-        A malformed ``.pts``, or no annotated photo.
+    """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
+    photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
+    dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
+    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo.
     """
     import warnings
 
@@ -494,9 +478,7 @@ class _EvaluationWorker:
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
     """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``: the face made (synthetic: from its seed) and every configuration fitted
-    (the worker's first face twice, timed the second time: ``time_ms`` is the time of a fit, not
-    of loading the kernels)."""
+    fit configurations)``; the worker's first face is fitted twice, timed the second time."""
     kind, index, payload, scheme, syn_config, configs = task
     face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
     if not worker.warmed:  # the worker's first face once untimed: its first fits load the kernels
@@ -721,11 +703,8 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
 
 
 def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
-    """The JSON object of ``candidefit evaluate --json`` (see docs/evaluation.md).
-
-    ``variants``, ``sweeps`` and ``comparison`` pool all faces; on real data ``groups`` maps
-    each group present (``annotated``, ``dlib``) to the same three for its faces alone (and
-    its ``faces``)."""
+    """The JSON object of ``candidefit evaluate --json`` (docs/evaluation.md): ``variants``, ``sweeps``
+    and ``comparison`` over all faces, on real data also per group in ``groups``."""
     synthetic = config.data == "synthetic"
     block = _block(records, config)
     out = {

@@ -1,11 +1,6 @@
-"""The topology prior and the mesh-folding measures.
-
-``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9 of Grasshof et al.): the squared differences of the
-deformed and neutral triangles' unit normals (``v̂`` is linear in the parameters, so the normals'
-derivatives are closed-form). ``e_flip`` counts the triangles turned by more than 90°
-(``n̂_k·n̄_k < 0``), ``e_flipw`` sums their areas. The solver takes a :class:`PriorTerm` by name
-(:data:`PRIORS`, ``FitOptions.prior``): ``normals`` (Eq. 9, default), ``normals-hinge``,
-``area-normals``, ``turn-hinge`` (docs/estimator.md compares them).
+"""The topology prior ``g(T̂) = Σ_k ‖n(T̂_k) − n(T̄_k)‖²`` (Eq. 9) and its relatives (:data:`PRIORS`:
+``normals``, ``normals-hinge``, ``area-normals``, ``turn-hinge``), and the folding measures ``e_flip``
+(triangles turned by more than 90°) and ``e_flipw`` (their area).
 """
 
 from __future__ import annotations
@@ -146,16 +141,9 @@ class TopologyPrior:
 # The prior terms the solver can use (FitOptions.prior)
 # ------------------------------------------------------------------------------------------
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting), without np.cross's axis shuffling."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
     """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""
-    c = _cross(e1, e2)
+    c = np.cross(e1, e2)
     nrm = np.maximum(np.sqrt(np.einsum("ij,ij->i", c, c)), 1e-300)
     return c / nrm[:, None], nrm
 

@@ -1,14 +1,6 @@
-"""The damped Gauss-Newton (Levenberg-Marquardt) solver of Eq. 10, block by block.
-
-The package has one Levenberg–Marquardt step,
-:func:`~candidefit.geometry.gauss_newton.damped_step` (``μ`` ×10 until a trial lowers the cost,
-÷10 after), and two loops around it: this solver (Eq. 10 in the camera and the free
-parameters, needing a :class:`~candidefit.fit.setup.FitSetup`) and
-:func:`~candidefit.geometry.gauss_newton.refine_camera` (a camera alone for fixed model points;
-geometry sits below fit, so it cannot use this solver). The pinhole start
-(``candidefit.geometry.estimation._refine_pinhole``) keeps a loop of its own: a focal length held
-at a bound of its range, a Newton polish at the end and a give-up after 100 steps are rules
-``StoppingRule`` does not have, and moving it would change the digits of every pinhole fit.
+"""The damped Gauss–Newton (Levenberg–Marquardt) solver of Eq. 10, block by block, around the
+package's one LM step :func:`~candidefit.geometry.gauss_newton.damped_step` (why the camera refinement
+and the pinhole start keep loops of their own: docs/research/code_notes.md).
 """
 
 from __future__ import annotations
@@ -51,14 +43,10 @@ _MAX_TRIES = 8
 # ------------------------------------------------------------------------------------------
 
 class _Solver:
-    """Minimises Eq. 10: Gauss–Newton outer iterations, each sweeping the blocks in turn.
-
-    Each outer iteration linearises the landmark residuals and the prior (Eq. 9) in all free
-    parameters (analytic Jacobians), forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
-    subsets ``U_k``, each with the camera parameters) in turn, each with the others at their
-    latest values (block Gauss–Seidel); the step is accepted only if the non-linear cost
-    decreases, else ``μ`` grows tenfold. With ``lambda_s > 0`` (a method with a prior) Eq. 10
-    gets the shape ridge ``λ_s·Σ_j d_j²·s_j²`` (``Experiment.lambda_s``).
+    """Minimises Eq. 10 (plus the shape ridge ``λ_s·Σ_j d_j²·s_j²`` when ``lambda_s > 0``): each outer
+    iteration linearises landmarks and prior, forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
+    subsets ``U_k``, each with the camera) in turn (block Gauss–Seidel), keeping a step only if the cost
+    falls (else ``μ`` ×10).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
