@@ -62,7 +62,7 @@ def _shots(faces: Sequence[MuctFace]) -> dict[tuple, dict[str, MuctFace]]:
     shots: dict[tuple, dict[str, MuctFace]] = defaultdict(dict)
     for face in faces:
         if not face.info.mirrored:
-            shots[face.info.shot[:3]][face.info.camera] = face
+            shots[face.info.view[:3]][face.info.camera] = face
     return {k: v for k, v in sorted(shots.items()) if len(v) == len(MUCT_CAMERAS)}
 
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, _update_contour
-from candidefit.fit.prior import _cross, unit_normals_from_edges
+from candidefit.fit.prior import unit_normals_from_edges
 from candidefit.fit.result import FitResult
 from candidefit.geometry.gauss_newton import damped_step
 
@@ -163,7 +163,7 @@ class _ViewTerms:
             return np.stack([(self.term.residuals(e1 + _H * a, e2 + _H * b) - r) / _H
                              for a, b in zip(self.de1, self.de2, strict=True)], axis=1)
         n, norm = unit_normals_from_edges(e1, e2)  # r = n − n̄: dn = (dc − n·(n·dc)) / ‖c‖
-        dc = _cross(self.de1, e2[None]) + _cross(e1[None], self.de2)  # (k, T, 3)
+        dc = np.cross(self.de1, e2[None]) + np.cross(e1[None], self.de2)  # (k, T, 3)
         dn = (dc - n[None] * np.einsum("ktj,tj->kt", dc, n)[:, :, None]) / norm[None, :, None]
         return dn.reshape(len(s), -1).T
 
