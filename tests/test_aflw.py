@@ -283,7 +283,7 @@ def test_cli_json_has_the_keys(tmp_path):
 
     pytest.importorskip("matplotlib", reason="-o writes plots (the plot extra)")
 
-    child = run_cli(["evaluate", "--data", "aflw2000", "--faces", "3", "--variants", "DLT-S-lambda,A6-WP",
+    child = run_cli(["evaluate", "aflw2000", "--faces", "3", "--variants", "DLT-S-lambda,A6-WP",
                      "--no-detect", "--json", "-o", str(tmp_path / "out")], tmp_path)
     assert child.status == 0, child.stderr
     out = json.loads(child.stdout)
@@ -320,7 +320,7 @@ def test_cli_bad_input(tmp_path, case):
         lines = p.read_text(encoding="utf-8").splitlines(keepends=True)
         p.write_text("".join(lines[:2]) + "broken,row\n" + "".join(lines[2:]), encoding="utf-8")
     out = tmp_path / "out"
-    child = run_cli(["evaluate", "--data", "aflw2000", "--aflw", str(folder), "--variants", "DLT-S-lambda",
+    child = run_cli(["evaluate", "aflw2000", "--aflw", str(folder), "--variants", "DLT-S-lambda",
                      "--no-detect", "--json", "-o", str(out)], tmp_path)
     lines = child.error_lines
     if case == "bad-row":
@@ -344,7 +344,7 @@ def test_cli_bad_input(tmp_path, case):
 def test_bad_aflw_options_refused_with_one_line(args, option, capsys):
     from candidefit.cli.app import main
 
-    assert main(["evaluate", "--data", "aflw2000", *args]) == 2
+    assert main(["evaluate", "aflw2000", *args]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("candidefit: error: ") and option in err, err
 

@@ -88,10 +88,10 @@ USAGE_ERRORS = {
     "lambda-c out of range (fit)": (["fit", "--landmarks", "{shared}/images/einstein.pts", "--image-size", "817",
                                      "1024", "--lambda-c", "0"], "--lambda-c"),
     "directory for a file": (["model", "install", "{junk}/folder"], "is a directory"),
-    "negative seed (evaluate)": (["evaluate", "--seed", "-1"], "'--seed'"),
+    "negative seed (evaluate)": (["evaluate", "synthetic", "--seed", "-1"], "'--seed'"),
     "negative seed (bench)": (["bench", "--seed", "-1"], "'--seed'"),
-    "zero jobs": (["evaluate", "--jobs", "0"], "'--jobs'"),
-    "zero trials": (["evaluate", "--trials", "0"], "'--trials'"),
+    "zero jobs": (["evaluate", "synthetic", "--jobs", "0"], "'--jobs'"),
+    "zero trials": (["evaluate", "synthetic", "--trials", "0"], "'--trials'"),
 }
 
 
@@ -221,7 +221,7 @@ def test_evaluate_output_onto_a_file_is_refused_before_the_run(model_path, tmp_p
     target = tmp_path / "report.md"
     target.write_text("keep me")
     with _refused_before_the_run(tmp_path) as res:
-        res.append(run("evaluate", "-o", target, "--model", model_path))
+        res.append(run("evaluate", "synthetic", "-o", target, "--model", model_path))
     line = assert_one_error_line(res[0])
     assert str(target) in line and target.read_text() == "keep me"
 
@@ -266,7 +266,7 @@ def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(mod
     if target is None:
         pytest.skip("no unwritable folder available (root without a read-only /sys)")
     with _refused_before_the_run(tmp_path) as res:
-        res.append(run("evaluate", "-o", target, "--model", model_path))
+        res.append(run("evaluate", "synthetic", "-o", target, "--model", model_path))
     assert "cannot write" in assert_one_error_line(res[0])
 
 
@@ -274,7 +274,7 @@ def test_evaluate_output_into_an_unwritable_folder_is_refused_before_the_run(mod
 def test_evaluate_jobs_capped_to_the_cpus_with_one_warning(model_path):
     from candidefit.evaluation.protocol import usable_cpus
 
-    res = run("evaluate", "--jobs", "100", "--trials", "1", "--no-sweeps", "--variants", "A6-WP",
+    res = run("evaluate", "synthetic", "--jobs", "100", "--trials", "1", "--no-sweeps", "--variants", "A6-WP",
               "--json", "--model", model_path)
     assert res.returncode == 0, res.stderr
     n = usable_cpus()
@@ -373,15 +373,15 @@ def _interrupt_evaluate(model_path, args: list[str], group: bool, workers: int, 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
-@pytest.mark.parametrize("run", [["--trials", "100"], ["--prior-study"]], ids=["evaluate", "prior-study"])
+@pytest.mark.parametrize("run", [["synthetic", "--trials", "100"], ["prior"]], ids=["evaluate", "prior-study"])
 def test_ctrl_c_stops_evaluate_with_workers_quickly(model_path, run, tmp_path):
     """SIGINT to the whole process group (what a terminal's Ctrl-C does) while 2 workers run
     (the evaluation's, the prior study's; sent once both are fitting): exit status 130 with one
     'interrupted' line, within 5 s of CPU time of the process (its wall time on an idle
     machine), and no worker left behind."""
-    if "--prior-study" in run and not _muct_csv().is_file():
+    if "prior" in run and not _muct_csv().is_file():
         pytest.skip(f"the prior study needs the MUCT landmarks ({_muct_csv()})")
-    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, ["--jobs", "2", *run], group=True, workers=2,
+    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, [*run, "--jobs", "2"], group=True, workers=2,
                                                     tmp_path=tmp_path)
     assert code == 130, err
     assert cpu < STOP_CPU_S, cpu
@@ -399,8 +399,8 @@ def test_sigint_to_the_process_stops_evaluate_jobs_1(model_path, tmp_path):
     """SIGINT to the ``candidefit`` process alone during ``evaluate --jobs 1`` (the fits run in
     the process itself, sent once it is fitting): exit status 130, exactly one line on stderr,
     no traceback, nothing on stdout, within 5 s of CPU time."""
-    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, ["--jobs", "1", "--trials", "100"], group=False,
-                                                    workers=0, tmp_path=tmp_path)
+    code, out, err, cpu, pgid = _interrupt_evaluate(model_path, ["synthetic", "--jobs", "1", "--trials", "100"],
+                                                    group=False, workers=0, tmp_path=tmp_path)
     assert code == 130, err
     assert err.splitlines() == ["candidefit: interrupted"] and "Traceback" not in err, err
     assert out == "" and cpu < STOP_CPU_S, (out, cpu)
@@ -409,13 +409,14 @@ def test_sigint_to_the_process_stops_evaluate_jobs_1(model_path, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs POSIX process groups")
-@pytest.mark.parametrize("run", [["--jobs", "2", "--trials", "100"], ["--jobs", "2", "--prior-study"],
-                                 ["--jobs", "1", "--trials", "100"]], ids=["jobs-2", "prior-study", "jobs-1"])
+@pytest.mark.parametrize("run", [["synthetic", "--jobs", "2", "--trials", "100"], ["prior", "--jobs", "2"],
+                                 ["synthetic", "--jobs", "1", "--trials", "100"]],
+                         ids=["jobs-2", "prior-study", "jobs-1"])
 def test_sigterm_stops_evaluate_with_one_line_and_no_worker_left(model_path, run, tmp_path):
     """SIGTERM to the ``candidefit`` process alone (what ``kill PID`` sends) once it is fitting:
     exit status 143, exactly one 'interrupted (SIGTERM)' line, nothing on stdout, and no worker
     process left running (the workers' SIGTERM is theirs, not the caller's raising handler)."""
-    if "--prior-study" in run and not _muct_csv().is_file():
+    if "prior" in run and not _muct_csv().is_file():
         pytest.skip(f"the prior study needs the MUCT landmarks ({_muct_csv()})")
     workers = 2 if "2" in run else 0
     code, out, err, cpu, pgid = _interrupt_evaluate(model_path, run, group=False, workers=workers,
@@ -494,7 +495,7 @@ def test_bench_video_interrupted_is_no_result(shared_dir, tmp_path):
     pytest.importorskip("dlib", reason="bench --video needs the detect extra")
     video = shared_dir / "videos" / "WolfgangLanger_Pexels.mp4"
     with open(tmp_path / "stderr", "wb") as fe:
-        proc = _start_interruptible(["bench", "--video", video, "--detector", "dlib", "--json"], tmp_path,
+        proc = _start_interruptible(["bench", "video", video, "--detector", "dlib", "--json"], tmp_path,
                                     stderr=fe)
     try:
         _wait_for(proc, lambda: any(tmp_path.glob("*/.candidefit-tmp-*.csv")), "tracking")

@@ -30,7 +30,7 @@ def _commands(group, path=()):
     for name, sub in group.commands.items():
         if hasattr(sub, "commands"):
             yield from _commands(sub, path + (name,))
-        else:
+        if not hasattr(sub, "commands") or sub.invoke_without_command:  # a group that runs on its own: bench
             opts = sorted(o for p in sub.params if p.param_type_name == "option" for o in p.opts + p.secondary_opts)
             yield path + (name,), opts
 
@@ -81,5 +81,5 @@ def test_random_command_lines_exit_0_1_2_without_traceback(cheap_models, capsys,
 
 def test_the_generator_reaches_every_command():
     names = {" ".join(p) for p, _ in COMMANDS}
-    assert {"fit", "track", "demo", "evaluate", "bench", "subsets", "info", "model install",
-            "model path"} <= names
+    assert {"fit", "track", "demo", "evaluate synthetic", "evaluate real", "evaluate muct", "evaluate aflw2000",
+            "evaluate prior", "bench", "bench video", "subsets", "info", "model install", "model path"} <= names

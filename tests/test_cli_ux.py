@@ -153,18 +153,53 @@ def test_detection_options_are_checked_also_with_landmarks(shared_dir, tmp_path,
 
 
 @pytest.mark.parametrize("args, message", [
-    (["evaluate", "--prior-study", "--lambda", "nan"], "--lambda must be a finite number >= 0, got nan"),
-    (["evaluate", "--prior-study", "--variants", "bogus"], "--variants: unknown variant 'bogus'"),
-    (["bench", "--detector", "dlib"], "--detector applies to the video benchmark only (give --video FILE)"),
-    (["bench", "--max-frames", 5, "--detect-scale", 1],
-     "--max-frames and --detect-scale apply to the video benchmark only (give --video FILE)"),
+    (["evaluate", "prior", "--lambda", "nan"], "No such option: --lambda (see 'candidefit evaluate prior --help')"),
+    (["evaluate", "muct", "--variants", "bogus"], "--variants: unknown variant 'bogus'; choose from"),
+    (["evaluate", "aflw2000", "--trials", 3], "No such option: --trials"),
+    (["bench", "--detector", "dlib"], "No such option: --detector (see 'candidefit bench --help')"),
+    (["bench", "--faces", 3, "video", "clip.mp4"], "--faces: an option of 'bench' itself, not of 'bench video'"),
 ])
-def test_options_are_checked_whatever_the_run(tmp_path, capsys, args, message):
-    """evaluate checks its options also for --prior-study; bench refuses the video benchmark's
-    options without --video (as it did --detect-scale only): one line, exit 2, nothing run."""
+def test_each_subcommand_takes_its_own_options(tmp_path, capsys, args, message):
+    """evaluate's data sets and bench's modes are subcommands, each with only its own options: another's
+    option is one usage line naming the subcommand's help, exit 2, nothing run."""
     code, out, err = _run(capsys, [*args, "-o", tmp_path / "out"] if args[0] == "evaluate" else args)
     assert (code, out) == (2, "") and err.startswith(f"candidefit: error: {message}") and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys):
+    """``evaluate --data DATA``, ``evaluate OPTIONS`` (synthetic), ``evaluate --prior-study`` and ``bench
+    --video FILE`` run the subcommand: the same stdout (one JSON object), one warning line naming the new
+    spelling; an unknown data set is one error line naming --data."""
+    run = ["--trials", 2, "--no-sweeps", "--variants", "A6-WP", "--json"]
+    code, new, err = _run(capsys, ["evaluate", "synthetic", *run])
+    assert code == 0 and "warning" not in err, err
+    for old, note in ((["--data", "synthetic"], "'evaluate --data synthetic' is now 'evaluate synthetic'"),
+                      (["--data=synthetic"], "'evaluate --data synthetic' is now 'evaluate synthetic'"),
+                      ([], "'evaluate' without a data set is now 'evaluate synthetic'")):
+        code, out, err = _run(capsys, ["evaluate", *old, *run])
+        assert code == 0 and err.splitlines()[0] == f"candidefit: warning: {note}", err
+        assert [ln for ln in err.splitlines() if ln.startswith("candidefit: ")] == [f"candidefit: warning: {note}"]
+        d_old, d_new = json.loads(out), json.loads(new)
+        assert set(d_old) == set(d_new) and set(d_old["variants"]) == set(d_new["variants"]) == {"A6-WP"}
+        assert d_old["variants"]["A6-WP"]["mse_px2"] == d_new["variants"]["A6-WP"]["mse_px2"]
+    code, out, err = _run(capsys, ["evaluate", "--prior-study", "--jobs", 0])
+    assert (code, out) == (2, "") and err.splitlines() == [
+        "candidefit: warning: 'evaluate --prior-study' is now 'evaluate prior'",
+        "candidefit: error: Invalid value for '--jobs' / '-j': Input should be greater than or equal to 1 (see "
+        "'candidefit evaluate prior --help')"]
+    code, out, err = _run(capsys, ["evaluate", "--data", "aflw2000", "--aflw", tmp_path / "none", "--json"])
+    assert (code, out) == (2, "") and err.splitlines() == [
+        "candidefit: warning: 'evaluate --data aflw2000' is now 'evaluate aflw2000'",
+        f"candidefit: error: {tmp_path / 'none'}: --aflw: not a directory"]
+    code, out, err = _run(capsys, ["evaluate", "--data", "semantics", "--json"])
+    assert (code, out) == (2, "") and err.splitlines() == [
+        "candidefit: error: --data must be one of aflw2000, muct, real, synthetic, got 'semantics' (the data set "
+        "is now a subcommand: 'candidefit evaluate --help')"]
+    code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
+    assert (code, out) == (2, "") and err.splitlines() == [
+        "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'",
+        f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
 
 
 def test_stdout_lines_escape_odd_file_names(shared_dir, tmp_path, capsys):
@@ -213,7 +248,7 @@ def test_lambda_c_one_is_accepted_everywhere_and_jaw_errors_name_the_flag(capsys
         EvaluationConfig(lambda_c_sweep=(0.3, 1.5)).validated()
     code, out, err = _run(capsys, ["subsets", "--lambda-c", 1, "--json"])
     assert code == 0 and json.loads(out)["lambda_c"] == 1.0
-    code, _, err = _run(capsys, ["evaluate", "--jaw", "bogus", "--trials", 1])
+    code, _, err = _run(capsys, ["evaluate", "synthetic", "--jaw", "bogus", "--trials", 1])
     assert code == 2 and err == "candidefit: error: --jaw must be one of silhouette, vertices, got 'bogus'\n"
 
 
@@ -234,7 +269,7 @@ def test_evaluate_real_skips_its_own_outputs_and_needs_an_annotated_photo(shared
     only_photo.mkdir()
     (only_photo / "einstein.jpg").symlink_to(shared_dir / "images" / "einstein.jpg")
     (only_photo / "einstein_overlay.png").symlink_to(shared_dir / "images" / "einstein.jpg")
-    code, out, err = _run(capsys, ["evaluate", "--data", "real", "--images", only_photo, "--no-detect", "--json"])
+    code, out, err = _run(capsys, ["evaluate", "real", "--images", only_photo, "--no-detect", "--json"])
     assert code == 2 and out == "" and err.splitlines() == [
         f"candidefit: error: {only_photo}: --images: no annotated photo in the folder (an image with its .pts "
         "annotation beside it)"]
@@ -358,7 +393,7 @@ def test_a_failed_command_leaves_no_output_folder(small_photo, tmp_path, capsys)
     for args in (["fit", tmp_path / "missing.jpg"], ["fit", small_photo, "--max-pixels", 1000],
                  ["track", tmp_path / "missing.mp4", "--no-progress"],
                  ["track", tmp_path / "notvideo.mp4", "--no-progress"],
-                 ["evaluate", "--data", "real", "--images", tmp_path]):  # no annotated photo there
+                 ["evaluate", "real", "--images", tmp_path]):  # no annotated photo there
         code, _, err = _run(capsys, [*args, "-o", out])
         assert code == 2 and len(_errors(err)) == 1, err
         assert sorted(p.name for p in tmp_path.iterdir()) == ["notvideo.mp4"], args

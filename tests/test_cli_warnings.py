@@ -9,8 +9,9 @@ import math
 import pytest
 
 import candidefit.photo.pipeline
+import candidefit.photo.tracking
 from candidefit.cli.app import main
-from candidefit.cli.common import FLAG_NAMES, cli_message
+from candidefit.cli.common import cli_message, flag_names
 from candidefit.errors import InputError
 from candidefit.fit.result import FitResult
 from candidefit.photo.pipeline import fit_image
@@ -108,11 +109,36 @@ def test_a_file_name_with_a_line_break_is_one_error_line(tmp_path, capsys):
     (lambda p: ExponentialSmoother(1.5), "smooth", "smooth must be in (0, 1], got 1.5"),
 ])
 def test_library_messages_speak_python(einstein_pts, call, param, message):
+    """The library names its argument; the CLI shows the flag in its place where the message starts
+    with it (a message naming it further on is shown as it is: the CLI refuses that case first)."""
     with pytest.raises(InputError) as exc:
         call(einstein_pts)
     assert exc.value.param == param and exc.value.message == message
-    flag = FLAG_NAMES[param]
-    assert cli_message(exc.value).endswith(message.replace(param, flag, 1))
+    flag = flag_names()[param]
+    shown = flag + message.removeprefix(param) if message.startswith(param) else message
+    assert cli_message(exc.value) == shown
+
+
+def test_every_parameter_name_has_one_flag():
+    """The flag of a library argument is read from the commands' declarations (cli_message): a
+    parameter name is spelt by one flag in every command that has it."""
+    import typer
+
+    from candidefit.cli.app import app
+
+    seen: dict[str, set] = {}
+
+    def walk(command):
+        for p in command.params:
+            if p.param_type_name == "option":
+                seen.setdefault(p.name, set()).add(max((o for o in p.opts if o.startswith("--")), key=len))
+        for sub in getattr(command, "commands", {}).values():
+            walk(sub)
+
+    walk(typer.main.get_command(app))
+    assert {n: f for n, f in seen.items() if len(f) > 1} == {}
+    assert flag_names()["lambda_t"] == "--lambda" and flag_names()["prior_hinge_weight"] == "--hinge-weight"
+    assert flag_names()["noise_px"] == "--noise" and flag_names()["path"] == "--model"
 
 
 def test_settle_frames_message_and_flag(tmp_path):

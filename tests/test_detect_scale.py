@@ -225,16 +225,16 @@ def test_bench_video_detect_scale_is_passed_to_the_detector(tmp_path, monkeypatc
 
     monkeypatch.setattr(detectors, "make_detector", spy)
     with pytest.raises(Made):
-        main(["bench", "--video", str(tmp_path / "none.mp4"), "--detector", "dlib", "--detect-scale", "0.5"])
+        main(["bench", "video", str(tmp_path / "none.mp4"), "--detector", "dlib", "--detect-scale", "0.5"])
     assert made == [{"name": "dlib", "tracking": True, "detect_scale": "0.5"}]
     monkeypatch.undo()
 
     gone = str(tmp_path / "none.mp4")
     for args, message in (
-            (["--video", gone, "--detector", "dlib", "--detect-scale", "2"],
+            (["video", gone, "--detector", "dlib", "--detect-scale", "2"],
              "--detect-scale must be 'auto' or a number in (0, 1], got '2'"),
-            (["--video", gone, "--detector", "mediapipe", "--detect-scale", "0.5"], "--detect-scale is a setting"),
-            (["--detect-scale", "0.5"], "--detect-scale applies to the video benchmark only (give --video FILE)")):
+            (["video", gone, "--detector", "mediapipe", "--detect-scale", "0.5"], "--detect-scale is a setting"),
+            (["--detect-scale", "0.5"], "No such option: --detect-scale")):
         rc = main(["bench", *args])
         err = capsys.readouterr().err
         assert rc == 2 and message in err and err.count("\n") == 1, err

@@ -36,7 +36,7 @@ JSON_VARIANT_KEYS = {"mse_px2", "e_flip_mean", "e_flip_max", "e_flip_trial_fract
 
 def _app():
     app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-    app.command("evaluate")(evaluate)
+    app.add_typer(evaluate, name="evaluate")
 
     @app.command("other")
     def _other():  # a second command so that "evaluate" is a subcommand, as in cli.py
@@ -106,7 +106,7 @@ def test_fit_configs_cover_main_table_and_sweeps_once():
 
 
 def test_json_output_has_the_issue_keys(capsys):
-    out = _run_cli(["--trials", "2", "--seed", "3", "--json", "--jobs", "1"], capsys)
+    out = _run_cli(["synthetic", "--trials", "2", "--seed", "3", "--json", "--jobs", "1"], capsys)
     d = json.loads(out)
     assert d["data"] == "synthetic" and d["trials"] == 2 and d["seed"] == 3
     assert list(d["variants"]) == list(VARIANTS)
@@ -124,7 +124,7 @@ def test_json_output_has_the_issue_keys(capsys):
 def test_jaw_option_chooses_the_synthetic_protocol(capsys):
     """--jaw vertices: jaw points on their vertices, fitted with the fixed contour; the default
     puts them on the silhouette and fits the dynamic contour (different fits, same faces)."""
-    args = ["--trials", "3", "--no-sweeps", "--variants", "DLT-S-lambda", "--json"]
+    args = ["synthetic", "--trials", "3", "--no-sweeps", "--variants", "DLT-S-lambda", "--json"]
     sil = json.loads(_run_cli(args, capsys))
     ver = json.loads(_run_cli(args + ["--jaw", "vertices"], capsys))
     assert sil["config"]["synthetic"]["jaw"] == "silhouette" and ver["config"]["synthetic"]["jaw"] == "vertices"
@@ -135,18 +135,18 @@ def test_jaw_option_chooses_the_synthetic_protocol(capsys):
 
 
 @pytest.mark.parametrize("args,option", [
-    (["--noise", "-1"], "--noise"),
-    (["--trials", "0"], "--trials"),
-    (["--lambda-c", "0"], "--lambda-c"),
-    (["--lambda-c", "1.5"], "--lambda-c"),
-    (["--lambda", "-2"], "--lambda"),
-    (["--variants", "A6,DLT-Z"], "DLT-Z"),
+    (["synthetic", "--noise", "-1"], "--noise"),
+    (["synthetic", "--trials", "0"], "--trials"),
+    (["synthetic", "--lambda-c", "0"], "--lambda-c"),
+    (["synthetic", "--lambda-c", "1.5"], "--lambda-c"),
+    (["synthetic", "--lambda", "-2"], "--lambda"),
+    (["synthetic", "--variants", "A6,DLT-Z"], "DLT-Z"),
     (["--data", "video"], "--data"),
-    (["--landmarks", "ibug49"], "--landmarks"),
-    (["--jobs", "0"], "--jobs"),
-    (["--seed", "-1"], "--seed"),
-    (["--data", "real", "--images", "/nonexistent/dir"], "--images"),
-    (["--jaw", "chin"], "jaw"),
+    (["synthetic", "--landmarks", "ibug49"], "--landmarks"),
+    (["synthetic", "--jobs", "0"], "--jobs"),
+    (["synthetic", "--seed", "-1"], "--seed"),
+    (["real", "--images", "/nonexistent/dir"], "--images"),
+    (["synthetic", "--jaw", "chin"], "jaw"),
 ])
 def test_bad_options_refused_with_one_line(args, option, capsys):
     from candidefit.cli.app import main
@@ -157,7 +157,7 @@ def test_bad_options_refused_with_one_line(args, option, capsys):
 
 
 @pytest.mark.parametrize("kw,param,flag", [
-    ({"data": "video"}, "data", "--data"),
+    ({"data": "video"}, "data", None),  # the data set is a subcommand: no flag
     ({"trials": 0}, "trials", "--trials"),
     ({"seed": -1}, "seed", "--seed"),
     ({"noise_px": -1.0}, "noise_px", "--noise"),
@@ -322,7 +322,7 @@ def test_unreadable_images_are_skipped_with_one_line_each(model, shared_dir, tmp
 @pytest.mark.slow
 def test_cli_real_prints_warnings_and_groups(shared_dir, tmp_path, capsys, detector):
     folder = _folder_with_bad_images(shared_dir, tmp_path)
-    _app()(args=["evaluate", "--data", "real", "--images", str(folder), "--variants", "A6-WP,DLT-S-lambda",
+    _app()(args=["evaluate", "real", "--images", str(folder), "--variants", "A6-WP,DLT-S-lambda",
                  "--no-sweeps", "--json"], standalone_mode=False)
     cap = capsys.readouterr()
     d = json.loads(cap.out)  # the JSON alone on stdout
@@ -334,7 +334,7 @@ def test_cli_real_prints_warnings_and_groups(shared_dir, tmp_path, capsys, detec
 
 
 def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
-    out = _run_cli(["--data", "real", "--images", str(shared_dir / "images"), "--variants", "A6-WP",
+    out = _run_cli(["real", "--images", str(shared_dir / "images"), "--variants", "A6-WP",
                     "--no-sweeps", "--no-detect", "--json"], capsys)
     d = json.loads(out)
     assert list(d["groups"]) == ["annotated"] and d["trials"] == 2

@@ -111,7 +111,7 @@ def test_no_model_found_names_the_argument_and_the_cli_names_its_flag(monkeypatc
     with pytest.raises(InputError) as info:
         load_model()
     assert info.value.param == "path" and "--" not in str(info.value)
-    assert "Provide one as path=PATH, set CANDIDEFIT_MODEL=PATH" in str(info.value)
+    assert "path not given and no CANDIDE-3 model found" in str(info.value)
     cli = cli_message(info.value)
-    assert "Provide one as --model=PATH, set CANDIDEFIT_MODEL=PATH" in cli
+    assert "--model not given and no CANDIDE-3 model found" in cli
     assert str(tmp_path / "user" / "candide3.wfm") in cli and "'candidefit model install PATH'" in cli

@@ -250,9 +250,9 @@ def test_compare_detectors_on_an_annotated_photo(shared_dir, mp_detector, model,
 def test_evaluate_detector_needs_real_data(capsys):
     from candidefit.cli.app import main
 
-    assert main(["evaluate", "--data", "synthetic", "--trials", "2", "--detector", "mediapipe", "--no-sweeps"]) == 2
+    assert main(["evaluate", "synthetic", "--trials", "2", "--detector", "mediapipe", "--no-sweeps"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--detector mediapipe needs --data real" in err
+    assert err.count("\n") == 1 and "No such option: --detector" in err  # an option of 'evaluate real' only
 
 
 def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):

@@ -291,7 +291,7 @@ def test_cli_small_muct_run_gives_the_keys_with_sane_values(tmp_path, capsys):
 
     _, by = _small_file(tmp_path)
     path, _ = _small_file(tmp_path, [["i004qa-mn", "0"] + by["i004qa-mn"][2:-1] + ["x"]])
-    app(args=["evaluate", "--data", "muct", "--muct", str(path), "--jobs", "1", "--json"], standalone_mode=False)
+    app(args=["evaluate", "muct", "--muct", str(path), "--jobs", "1", "--json"], standalone_mode=False)
     cap = capsys.readouterr()
     d = json.loads(cap.out)
     warn = [ln for ln in cap.err.splitlines() if ln.startswith("candidefit: warning: ")]
@@ -397,5 +397,5 @@ def test_output_without_matplotlib_is_refused_before_the_run(tmp_path, monkeypat
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "matplotlib" else real(name, *a))
     path, _ = _small_file(tmp_path)
-    rc = main(["evaluate", "--data", "muct", "--muct", str(path), "-o", str(tmp_path / "out")])
+    rc = main(["evaluate", "muct", "--muct", str(path), "-o", str(tmp_path / "out")])
     assert rc == 2 and not (tmp_path / "out").exists()

@@ -284,7 +284,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
     pytest.importorskip("PIL")  # the header reader (in the image and detect extras)
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(_png_header_only(10000, 10000))  # 100 MP claimed, 200 bytes of data
-    with pytest.raises(InputError, match=r"10000 x 10000 = 100.0 MP, above max_pixels 40000000"):
+    with pytest.raises(InputError, match=r"max_pixels 40000000 refuses this image of 10000 x 10000 = 100.0 MP"):
         read_image(bomb)  # refused from the header: decoding would say "not an image"
     with pytest.raises(InputError, match="not an image file"):
         read_image(bomb, max_pixels=0)  # no limit: OpenCV tries and finds the data broken
@@ -293,7 +293,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
         read_image(small_photo, max_pixels=w * h - 1)
     assert read_image(small_photo, max_pixels=w * h).shape == (h, w, 3)
     jpg = write_image(tmp_path / "f.jpg", read_image(small_photo))
-    with pytest.raises(InputError, match="above max_pixels 1000"):
+    with pytest.raises(InputError, match="max_pixels 1000 refuses this image"):
         read_image(jpg, max_pixels=1000)
     big = tmp_path / "big.bmp"
     big.write_bytes(b"BM" + bytes(64 * 2**20))  # over the 64 MB floor of the byte bound
@@ -303,7 +303,7 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
 
 def test_max_pixels_option(small_photo, tmp_path):
     r = run_cli(["fit", small_photo, "--max-pixels", 1000, "-o", tmp_path / "out"], tmp_path)
-    assert r.status == 2 and len(r.error_lines) == 1 and "above --max-pixels 1000" in r.error_lines[0]
+    assert r.status == 2 and len(r.error_lines) == 1 and "--max-pixels 1000 refuses this image" in r.error_lines[0]
     r = run_cli(["fit", small_photo, "--max-pixels", -1], tmp_path)
     assert r.status == 2 and "--max-pixels must be" in r.error_lines[0]
 

@@ -75,7 +75,7 @@ def test_evaluate_report_into_a_folder_whose_name_is_not_utf8(tmp_path, shared_d
     for name in ("image_0010.png", "image_0010.pts"):
         (images / name).write_bytes((shared_dir / "images" / name).read_bytes())
     out = tmp_path / os.fsdecode(b"ev\xe9")
-    args = ["evaluate", "--data", "real", "--images", str(images), "--no-detect", "--no-sweeps",
+    args = ["evaluate", "real", "--images", str(images), "--no-detect", "--no-sweeps",
             "--variants", "DLT-S-lambda", "-o", str(out)]
     monkeypatch.setattr(sys, "argv", ["candidefit", *args])  # the report quotes the command line
     child = run_cli(args, tmp_path)

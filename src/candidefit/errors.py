@@ -5,9 +5,8 @@ is raised as :class:`InputError`, which names the file and, where known, the lin
 line prints it as one line (``candidefit: error: FILE:LINE: message``) and exits non-zero.
 
 An error about an argument of a library function (``fit_landmarks(..., lambda_t=-1)``) names the
-argument in its message and in :attr:`InputError.param`; a front end that calls the argument
-something else (the command line's ``--lambda``) rewrites the message with
-:meth:`InputError.with_param_name`.
+argument in :attr:`InputError.param` and as the first word of its message; a front end that calls
+the argument something else (the command line's ``--lambda``) shows :meth:`InputError.named`.
 """
 
 from __future__ import annotations
@@ -34,7 +33,10 @@ class InputError(CandidefitError, ValueError):
         1-based line number in ``path``.
     param : str, optional
         The argument (Python name, e.g. ``lambda_t``, ``landmarks``) the problem is in; the
-        message names it as written here.
+        message starts with it where it names it.
+
+    >>> str(InputError("bad header", "face.pts", 3))
+    'face.pts:3: bad header'
     """
 
     def __init__(self, message: str, path: str | Path | None = None, line: int | None = None,
@@ -45,15 +47,21 @@ class InputError(CandidefitError, ValueError):
         self.param = param
         super().__init__(str(self))
 
-    def with_param_name(self, name: str) -> InputError:
-        """The same error with the argument called ``name`` (e.g. ``--lambda`` for
-        ``lambda_t``): every whole-word occurrence of :attr:`param` in the message is replaced."""
-        import re
+    def named(self, name: str) -> InputError:
+        """The same error with its argument called ``name`` (e.g. ``--lambda`` for ``lambda_t``):
+        the message's first word, when it is :attr:`param` (a message naming its argument starts
+        with it); other messages are kept as they are.
 
-        if not self.param:
+        >>> err = InputError("lambda_t must be >= 0, got -1", param="lambda_t")
+        >>> str(err.named("--lambda"))
+        '--lambda must be >= 0, got -1'
+        >>> str(InputError("images: not a directory", "/x", param="images").named("--images"))
+        '/x: --images: not a directory'
+        """
+        p = self.param or ""
+        if not p or not self.message.startswith(p) or self.message[len(p):len(p) + 1] not in ("", " ", ":"):
             return self
-        msg = re.sub(rf"(?<![\w-]){re.escape(self.param)}(?![\w-])", lambda _m: name, self.message)
-        return type(self)(msg, self.path, self.line, self.param)
+        return type(self)(name + self.message[len(p):], self.path, self.line, self.param)
 
     def __str__(self) -> str:
         where = ""

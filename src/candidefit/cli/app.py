@@ -28,10 +28,8 @@ from candidefit.cli.common import (
     ModelOpt,
     cli_message,
     error_line,
-    interruptible,
     stderr_line,
     stdout_line,
-    warning_line,
 )
 from candidefit.cli.common import print_json as _print_json
 from candidefit.errors import CandidefitError, InputError
@@ -148,127 +146,8 @@ def subsets(
             typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
 
 
-@app.command(cls=HelpCommand)
-@interruptible("the benchmark was not finished (no figures reported)")
-def bench(
-    faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
-    method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
-    repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
-    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
-    video: Path | None = typer.Option(
-        None, "--video", help="Instead: frames/s per stage of 'track --no-video' on this video (--detector)."),
-    detector_name: str | None = typer.Option(None, "--detector", help="With --video: mediapipe (default) or dlib.",
-                                             show_default=False),
-    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="With --video: stop after N frames."),
-    detect_scale: str = typer.Option(
-        "auto", "--detect-scale", help="With --video --detector dlib: scale of dlib's face scan, auto or a number "
-        "in (0, 1] (e.g. 1 or 0.5), as for track."),
-    model: Path | None = ModelOpt,
-    json_out: bool = JsonOpt,
-):
-    """Time every fitting method: CPU and wall time per fit on seeded synthetic faces.
-
-    Every method: median and p90 on the fixed, seeded faces (one thread; DLT-S-lambda also with a fixed contour).
-
-    fit_many: steady-state faces/s with 1 and 2 workers held by the Fitter, started and warmed up first.
-
-    Its timed call fits the faces repeated to at least 1,000; the start-up is reported on its own.
-
-    The CPU time per face of the workers and of this process.
-
-    eos fit_shape_and_pose on the same faces, with and without its contour (with eos-py): the ratios to candidefit.
-    """
-    if video is not None:  # the video benchmark (cli/photo.py)
-        from candidefit.cli.photo import bench_video
-
-        return bench_video(video, detector_name or "mediapipe", max_frames, model, json_out, detect_scale)
-    given = [flag for flag, v in (("--detector", detector_name is not None), ("--max-frames", max_frames is not None),
-                                  ("--detect-scale", detect_scale != "auto")) if v]
-    if given:
-        raise InputError(f"{' and '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to the video benchmark only "
-                         "(give --video FILE)")
-    from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
-    from candidefit.fit.options import get_method
-    from candidefit.model.lookup import load_model
-    from candidefit.util.paths import shared_dir
-
-    methods = [get_method(m_).name for m_ in method] if method else None
-    m = load_model(model)
-    shared = shared_dir()
-    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=shared / "eos-sfm")
-    if eos_bench:
-        out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
-    if json_out:
-        _print_json(out)
-        return
-    if out["eos_ms_median"] is None:
-        warning_line("eos-py is not installed (or its model files are missing): no eos times")
-    _print_bench(out)
-
-
-def _print_bench(out: dict) -> None:
-    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
-    from rich.console import Console
-    from rich.table import Table
-
-    load = out.get("load_average")
-    notes = []
-    t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
-                    + (f" (load {load[0]:.1f})" if load else ""))
-    t.add_column("method", no_wrap=True)
-    for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
-        t.add_column(col, justify="right")
-    rows = list(out["methods"].items())
-    if out.get("proposed_fixed_contour"):
-        rows.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
-        notes.append("DLT-S-lambda fixed: contour='fixed'")
-    for name, d in rows:
-        t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
-                  f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
-    if out["eos_ms_median"] is not None:
-        notes += _eos_rows(t, out)
-    t.caption = "; ".join(notes) or None
-    Console().print(t)
-    _print_bench_lines(out)
-
-
-def _eos_rows(t, out: dict) -> list[str]:
-    """Add eos's rows (with and without its contour) to ``bench``'s table; return their notes."""
-    for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
-        t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
-                           ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
-    notes = ["eos: fit_shape_and_pose with its default contour"]
-    ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
-              f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"
-              if out["eos_no_contour_ratio"] else ""]
-    if any(ratios):
-        notes.append("CPU medians: " + ", ".join(r for r in ratios if r))
-    return notes
-
-
-def _print_bench_lines(out: dict) -> None:
-    """The lines of ``bench`` after its table: fit_many's rates, the head pose's time, eos's."""
-    if out["fit_many_faces_per_s"]:
-        rates = ", ".join(
-            f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
-            f"{out['fit_many_cpu_ms_per_face'][k]:.2f} ms CPU a face)" for k, v in out["fit_many_faces_per_s"].items())
-        typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
-                   f"workers started and warmed up before): {rates}")
-    if out.get("pose_ms_median") is not None:
-        typer.echo(f"head pose (FitResult.pose_dict(), CPU median): {out['pose_ms_median']:.3f} ms alone, "
-                   f"{out['fit_and_pose_ms_median']:.2f} ms with DLT-S-lambda's fit")
-    if out["eos_ms_median"] is not None:
-        typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
-                   f"{out['eos_ms_median']:.2f} ms with its default contour, "
-                   f"{out['eos_no_contour_ms_median']:.2f} ms without it")
-    if out.get("eos"):
-        e = out["eos"]
-        typer.echo(f"on the {e['faces']} annotated photos (68 points, CPU median): eos fit_shape_and_pose "
-                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms")
-
-
 def _register_commands() -> None:
+    from candidefit.cli.bench import bench
     from candidefit.cli.evaluate import evaluate
     from candidefit.cli.photo import demo, fit, track
     from candidefit.cli.view import view
@@ -276,7 +155,8 @@ def _register_commands() -> None:
     app.command(cls=HelpCommand)(fit)
     app.command(cls=HelpCommand)(track)
     app.command(cls=HelpCommand)(demo)
-    app.command(cls=HelpCommand)(evaluate)
+    app.add_typer(evaluate, name="evaluate")
+    app.add_typer(bench, name="bench")
     app.command(cls=HelpCommand)(view)
     from candidefit.cli.batch import batch
 

@@ -22,7 +22,6 @@ from candidefit.cli.common import (
     ModelOpt,
     ProgressBar,
     capped_to_cpus,
-    cli_message,
     interruptible,
     printable,
     stderr_line,
@@ -41,23 +40,16 @@ from candidefit.errors import InputError
 
 __all__ = ["batch"]
 
-#: The flag of each argument of :func:`candidefit.batch.run` an InputError may name.
-_BATCH_FLAGS = {"scheduler": "--scheduler", "workers": "--workers", "every": "--every", "chunk_size": "--chunk-size",
-                "video_chunk": "--video-chunk",
-                "out": "--output", "inputs": "INPUT", "image_size": "--image-size", "detector": "--detector"}
-
-
 @contextmanager
-def _flags() -> Iterator[None]:
-    """An InputError naming an argument of :func:`candidefit.batch.run` names its flag instead
-    (the others keep theirs: :func:`candidefit.cli.common.cli_message`)."""
+def _restart_named() -> Iterator[None]:
+    """An InputError that tells to start again with ``resume=False`` (the library's argument) tells
+    to give ``--restart``."""
     try:
         yield
     except InputError as exc:
-        if "resume=False" in exc.message:
-            exc = InputError(exc.message.replace("resume=False", "--restart"), exc.path, exc.line, exc.param)
-        flag = _BATCH_FLAGS.get(exc.param or "")
-        raise (exc.with_param_name(flag) if flag else InputError(cli_message(exc), None, None, exc.param)) from None
+        if "resume=False" not in exc.message:
+            raise
+        raise InputError(exc.message.replace("resume=False", "--restart"), exc.path, exc.line, exc.param) from None
 
 
 def _rate(faces_per_s: float) -> str:
@@ -118,7 +110,7 @@ def batch(
     max_px = max_pixels_limit(max_pixels)
     check_image_size(image_size)
     m = load_model(model)
-    with _items_bar(progress and not json_out) as bar, _flags():
+    with _items_bar(progress and not json_out) as bar, _restart_named():
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn),
                       all_faces=all_faces, min_score=detection.min_score,

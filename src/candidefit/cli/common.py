@@ -14,7 +14,7 @@ import typer
 
 from candidefit.util.paths import output_folder, shown_path  # noqa: F401 - output_folder: this module's API (cli.view)
 
-__all__ = ["ModelOpt", "JsonOpt", "print_json", "FLAG_NAMES", "cli_message", "error_line", "warning_line",
+__all__ = ["ModelOpt", "JsonOpt", "print_json", "flag_names", "cli_message", "error_line", "warning_line",
            "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
            "output_kept_only_if_written", "capped_to_cpus",
            "note_cold_kernels", "interruptible", "printable"]
@@ -34,29 +34,46 @@ JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on s
 _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
 
-#: Command-line flag of each library argument an :class:`~candidefit.errors.InputError` may name
-#: (its ``param``); :func:`cli_message` rewrites the message with the flag.
-FLAG_NAMES = {"lambda_t": "--lambda", "lambda_c": "--lambda-c", "camera": "--camera",
-              "focal_length": "--focal-length", "contour": "--contour", "method": "--method",
-              "image_size": "--image-size", "prior": "--prior", "lambda_s": "--lambda-s",
-              "prior_hinge_weight": "--hinge-weight", "shape_ridge": "--shape-ridge",
-              # the model file: find_model / load_model's 'path' (no other error names 'path')
-              "path": "--model", "max_pixels": "--max-pixels",
-              # fit and track (pipeline and detect)
-              "smooth": "--smooth", "settle_frames": "--settle-frames", "min_score": "--min-score",
-              "upsample": "--upsample", "detect_scale": "--detect-scale",
-              "detector": "--detector", "source": "--source",
-              # evaluate (EvaluationConfig and the MUCT reader)
-              "data": "--data", "trials": "--trials", "seed": "--seed", "noise_px": "--noise",
-              "landmarks": "--landmarks", "jobs": "--jobs", "variants": "--variants",
-              "images": "--images", "muct": "--muct", "subset": "--subset", "faces": "--faces", "aflw": "--aflw",
-              "jaw": "--jaw"}
+#: The library arguments that a command's parameter calls otherwise (library name: parameter name).
+ALIASES = {"path": "model", "out": "output", "detector": "detector_name", "inputs": "inputs"}
+
+
+def flag_names() -> dict[str, str]:
+    """The flag of each parameter of every command, read from the commands' own declarations
+    (its longest name: ``lambda_t`` → ``--lambda``; an argument only where no option has the
+    name: its metavar), and of the library arguments of :data:`ALIASES`: how :func:`cli_message`
+    names the argument of an error."""
+    global _FLAGS
+    if _FLAGS is None:
+        from candidefit.cli.app import app
+
+        options: dict[str, str] = {}
+        arguments: dict[str, str] = {}
+
+        def walk(command) -> None:
+            for p in command.params:
+                long = [o for o in p.opts if o.startswith("--")]
+                if long:
+                    options.setdefault(p.name, max(long, key=len))
+                else:
+                    arguments.setdefault(p.name, (p.metavar or p.name).upper())
+            for sub in getattr(command, "commands", {}).values():
+                walk(sub)
+
+        walk(typer.main.get_command(app))
+        table = {**arguments, **options}
+        _FLAGS = {**table, **{lib: table[name] for lib, name in ALIASES.items()}}
+    return _FLAGS
+
+
+_FLAGS: dict[str, str] | None = None
 
 
 def cli_message(exc) -> str:
-    """The one-line message of a candidefit error, with library argument names as flags."""
-    name = FLAG_NAMES.get(getattr(exc, "param", None) or "")
-    return str(exc.with_param_name(name) if name else exc)
+    """The one-line message of a candidefit error, its argument named by its flag
+    (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`)."""
+    flag = flag_names().get(getattr(exc, "param", None) or "")
+    return str(exc.named(flag) if flag else exc)
 
 
 def print_json(obj) -> None:
@@ -388,3 +405,19 @@ class HelpCommand(_PlainHelpParams, typer.core.TyperCommand):
 
 class HelpGroup(_PlainHelpParams, typer.core.TyperGroup):
     """The command group of :class:`HelpCommand` (its own ``--version`` and ``--help`` plain too)."""
+
+
+def legacy_group(rewrite):
+    """A :class:`HelpGroup` that still takes the old spelling of its commands: ``rewrite(args,
+    command_names)`` returns the arguments in the new spelling and the one warning line that says
+    so (or None: nothing to rewrite), before they are parsed."""
+
+    class LegacyGroup(HelpGroup):
+        def parse_args(self, ctx, args):  # noqa: D102 - Click's API
+            new = rewrite(list(args), set(self.commands))
+            if new is not None:
+                args, note = new
+                warning_line(note)
+            return super().parse_args(ctx, args)
+
+    return LegacyGroup

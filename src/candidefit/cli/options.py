@@ -44,7 +44,7 @@ class Fitting:
     shape_ridge: Annotated[str | None, typer.Option(
         "--shape-ridge", help="Weight per shape unit of the --lambda-s ridge: uniform (default), observability, or "
         "one comma-separated weight per shape unit (docs/estimator.md).")] = None
-    hinge_weight: Annotated[float | None, typer.Option(
+    prior_hinge_weight: Annotated[float | None, typer.Option(
         "--hinge-weight", help="Weight β of the fold penalty of --prior normals-hinge (default 100).")] = None
     lambda_c: Annotated[float | None, typer.Option(
         "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")] = None
@@ -61,12 +61,10 @@ class Fitting:
         method's default."""
         from candidefit.fit.options import merge_options
 
-        shape_ridge = None if self.shape_ridge is None else _shape_ridge_arg(self.shape_ridge)
-        given = {"lambda_s": self.lambda_s, "shape_ridge": shape_ridge, "prior_hinge_weight": self.hinge_weight,
-                 "prior": self.prior, "lambda_t": self.lambda_t, "lambda_c": self.lambda_c}
-        kw = {"method": self.method, "camera": self.camera, "contour": self.contour,
-              "focal_length": self.focal_length}
-        return merge_options(None, {**kw, **{k: v for k, v in given.items() if v is not None}})
+        given = {f.name: getattr(self, f.name) for f in fields(self)}
+        if self.shape_ridge is not None:
+            given["shape_ridge"] = _shape_ridge_arg(self.shape_ridge)
+        return merge_options(None, {k: v for k, v in given.items() if v is not None})
 
 
 @dataclass(frozen=True)

@@ -147,10 +147,7 @@ def _check_tracking(smooth: float | None, settle_frames: int) -> None:
     from candidefit.photo.warmstart import ExponentialSmoother
 
     if smooth is not None:
-        try:
-            ExponentialSmoother(smooth)
-        except InputError as exc:
-            raise InputError(cli_message(exc)) from None
+        ExponentialSmoother(smooth)
     if settle_frames < 1:
         raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
 
@@ -703,34 +700,3 @@ def _demo_table(rows: list, title: str) -> None:
         ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
         table.add_row(name, n, ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
     Console().print(table)
-
-
-def bench_video(video: Path, detector_name: str, max_frames: int | None, model: Path | None, json_out: bool,
-                detect_scale: str = "auto") -> None:
-    """``candidefit bench --video FILE``: frames per second of ``track`` per stage
-    (:func:`candidefit.evaluation.bench.run_video_benchmark`, ``--detect-scale`` passed to the
-    detector), as a table or one JSON object."""
-    from candidefit.evaluation.bench import run_video_benchmark
-    from candidefit.model.lookup import load_model
-
-    out = run_video_benchmark(load_model(model), video, detector_name, max_frames, detect_scale=detect_scale)
-    if json_out:
-        _print_json(out)
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    n = out["frames"]
-    size = "x".join(str(v) for v in out["frame_size"] or ())
-    scale = "" if out["detect_scale"] == "auto" else f" --detect-scale {out['detect_scale']:g}"
-    t = Table(title=printable(f"track --detector {out['detector']}{scale} --no-video: {video} ({n} frames {size}, "
-                               f"face in {out['frames_with_face']})"))
-    for col in ("stage", "ms/frame", "frames/s"):
-        t.add_column(col, justify="left" if col == "stage" else "right")
-    for stage, sec in out["seconds"].items():
-        fps = out["frames_per_second"][stage]
-        t.add_row(stage, f"{1000 * sec / max(n, 1):.2f}", "-" if fps is None else f"{fps:.1f}")
-    Console().print(t)
-    cpu = out["cpu_frames_per_second"]
-    _echo(f"end to end: {out['frames_per_second']['total']:.1f} frames/s wall, "
-          + ("-" if cpu is None else f"{cpu:.1f}") + " frames/s CPU time of this process")

@@ -12,7 +12,6 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import ModelOpt, output_folder, stderr_line, warning_line
-from candidefit.errors import InputError
 from candidefit.util.paths import shown_path
 
 __all__ = ["view"]
@@ -49,18 +48,12 @@ def view(
     from candidefit.view.serve import PageServer
 
     m = load_model(model)
-    try:
-        scene = load_scene(source, m, face=face, background=background, image=image)
-    except InputError as exc:  # the library's 'face' and 'image' are this command's --face and --image
-        raise exc.with_param_name(f"--{exc.param}") if exc.param in ("face", "image") else exc from None
+    scene = load_scene(source, m, face=face, background=background, image=image)
     for note in scene.notes:
         warning_line(f"{source}: {note}")
     out = output if output is not None else source.with_suffix(".html")
     html = render_page(scene, m)
-    try:  # the port is taken before the page is written: a port in use leaves no page behind
-        server = PageServer(html, port) if serve else None
-    except InputError as exc:
-        raise exc.with_param_name("--port") from None
+    server = PageServer(html, port) if serve else None  # before the page is written: a port in use leaves none
     with server or nullcontext():
         with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
             write_file(out, html)

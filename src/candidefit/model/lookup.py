@@ -74,10 +74,10 @@ def find_model(path: str | Path | None = None) -> Path:
                 return p
             raise InputError(f"model file not found ({how})", p)
     looked = "; ".join(f"{how}: {p}" for how, p in places)
-    # 'path' is this function's argument: a front end names it its own way (the command line's
-    # --model) through InputError.param; 'PATH' (upper case) is a placeholder, not the argument
+    # 'path' is this function's argument, the message's first word: a front end names it its own way (the
+    # command line's --model) through InputError.param; 'PATH' (upper case) is a placeholder
     raise InputError(
-        "no CANDIDE-3 model found. Looked at " + looked + ". Provide one as path=PATH, "
+        "path not given and no CANDIDE-3 model found (looked at " + looked + "); give the model file's path, "
         f"set {MODEL_ENV_VAR}=PATH, or run 'candidefit model install PATH'.", param="path",
     )
 

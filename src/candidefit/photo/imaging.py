@@ -204,8 +204,8 @@ def _check_pixels(size: tuple, max_pixels: int | None, path) -> None:
     w, h = size
     if max_pixels and w * h > max_pixels:
         dims = f"{w} x {h} = {w * h / 1e6:.1f} MP" if math.isfinite(w) else "more than 178 MP"
-        raise InputError(f"image is {dims}, above max_pixels {max_pixels} (downscale it, or raise "
-                         f"max_pixels; 0 = no limit)", path=path, param="max_pixels")
+        raise InputError(f"max_pixels {max_pixels} refuses this image of {dims} (downscale it, or raise the "
+                         "limit; 0 = no limit)", path=path, param="max_pixels")
 
 
 def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:

@@ -1,0 +1,180 @@
+"""``candidefit bench``: the time of every fitting method on seeded synthetic faces, and ``bench
+video FILE``: the frames per second of ``track`` per stage. The old spelling ``bench --video
+FILE`` still runs, with one warning line naming the new one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from candidefit.cli.common import (
+    HelpCommand,
+    JsonOpt,
+    ModelOpt,
+    interruptible,
+    legacy_group,
+    print_json,
+    printable,
+    warning_line,
+)
+from candidefit.errors import InputError
+
+__all__ = ["bench"]
+
+
+def _old_spelling(args: list[str], commands: set[str]) -> tuple[list[str], str] | None:
+    """``bench --video FILE ...`` as ``bench video FILE ...`` and its warning (None: a new spelling).
+
+    >>> _old_spelling(["--json", "--video", "clip.mp4"], {"video"})
+    (['video', 'clip.mp4', '--json'], "'bench --video FILE' is now 'bench video FILE'")
+    """
+    if "--video" not in args or (args and args[0] in commands):
+        return None
+    i = args.index("--video")
+    return ["video", *args[i + 1:i + 2], *args[:i], *args[i + 2:]], "'bench --video FILE' is now 'bench video FILE'"
+
+
+bench = typer.Typer(cls=legacy_group(_old_spelling), invoke_without_command=True)
+
+
+@bench.callback()
+@interruptible("the benchmark was not finished (no figures reported)")
+def _methods(
+    ctx: typer.Context,
+    faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
+    method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
+    repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
+    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Time every fitting method: CPU and wall time per fit on seeded synthetic faces.
+
+    Median and p90 per method (one thread), fit_many's faces/s with 1 and 2 workers, eos with and without its contour.
+
+    'candidefit bench video FILE': the frames per second of track.
+    """
+    if ctx.invoked_subcommand is not None:
+        given = [p.opts[0] for p in ctx.command.params
+                 if ctx.get_parameter_source(p.name) is not ctx.get_parameter_source("help")]
+        if given:
+            raise InputError(f"{', '.join(given)}: an option of 'bench' itself, not of "
+                             f"'bench {ctx.invoked_subcommand}'")
+        return
+    from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
+    from candidefit.fit.options import get_method
+    from candidefit.model.lookup import load_model
+    from candidefit.util.paths import shared_dir
+
+    methods = [get_method(m_).name for m_ in method] if method else None
+    m = load_model(model)
+    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=shared_dir() / "eos-sfm")
+    if eos_bench:
+        out["eos"] = run_eos_benchmark(m, shared_dir() / "eos-sfm", shared_dir() / "images")
+    if json_out:
+        print_json(out)
+        return
+    if out["eos_ms_median"] is None:
+        warning_line("eos-py is not installed (or its model files are missing): no eos times")
+    _print_bench(out)
+
+
+@bench.command("video", cls=HelpCommand)
+@interruptible("the benchmark was not finished (no figures reported)")
+def bench_video(
+    video: Path = typer.Argument(..., help="The video to track.", show_default=False),
+    detector_name: str = typer.Option("mediapipe", "--detector", help="mediapipe or dlib."),
+    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Stop after N frames."),
+    detect_scale: str = typer.Option("auto", "--detect-scale", help="With --detector dlib: scale of dlib's face "
+                                     "scan, auto or a number in (0, 1], as for track."),
+    model: Path | None = ModelOpt,
+    json_out: bool = JsonOpt,
+):
+    """Frames per second of 'track --no-video' per stage on a video."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from candidefit.evaluation.bench import run_video_benchmark
+    from candidefit.model.lookup import load_model
+
+    out = run_video_benchmark(load_model(model), video, detector_name, max_frames, detect_scale=detect_scale)
+    if json_out:
+        print_json(out)
+        return
+    n = out["frames"]
+    size = "x".join(str(v) for v in out["frame_size"] or ())
+    scale = "" if out["detect_scale"] == "auto" else f" --detect-scale {out['detect_scale']:g}"
+    t = Table(title=printable(f"track --detector {out['detector']}{scale} --no-video: {video} ({n} frames {size}, "
+                               f"face in {out['frames_with_face']})"))
+    for col in ("stage", "ms/frame", "frames/s"):
+        t.add_column(col, justify="left" if col == "stage" else "right")
+    for stage, sec in out["seconds"].items():
+        fps = out["frames_per_second"][stage]
+        t.add_row(stage, f"{1000 * sec / max(n, 1):.2f}", "-" if fps is None else f"{fps:.1f}")
+    Console().print(t)
+    cpu = out["cpu_frames_per_second"]
+    typer.echo(f"end to end: {out['frames_per_second']['total']:.1f} frames/s wall, "
+               + ("-" if cpu is None else f"{cpu:.1f}") + " frames/s CPU time of this process")
+def _print_bench(out: dict) -> None:
+    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    load = out.get("load_average")
+    notes = []
+    t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
+                    + (f" (load {load[0]:.1f})" if load else ""))
+    t.add_column("method", no_wrap=True)
+    for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
+        t.add_column(col, justify="right")
+    rows = list(out["methods"].items())
+    if out.get("proposed_fixed_contour"):
+        rows.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
+        notes.append("DLT-S-lambda fixed: contour='fixed'")
+    for name, d in rows:
+        t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
+                  f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+    if out["eos_ms_median"] is not None:
+        notes += _eos_rows(t, out)
+    t.caption = "; ".join(notes) or None
+    Console().print(t)
+    _print_bench_lines(out)
+
+
+def _eos_rows(t, out: dict) -> list[str]:
+    """Add eos's rows (with and without its contour) to ``bench``'s table; return their notes."""
+    for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
+        t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
+                           ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
+    notes = ["eos: fit_shape_and_pose with its default contour"]
+    ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
+              f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"
+              if out["eos_no_contour_ratio"] else ""]
+    if any(ratios):
+        notes.append("CPU medians: " + ", ".join(r for r in ratios if r))
+    return notes
+
+
+def _print_bench_lines(out: dict) -> None:
+    """The lines of ``bench`` after its table: fit_many's rates, the head pose's time, eos's."""
+    if out["fit_many_faces_per_s"]:
+        rates = ", ".join(
+            f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
+            f"{out['fit_many_cpu_ms_per_face'][k]:.2f} ms CPU a face)" for k, v in out["fit_many_faces_per_s"].items())
+        typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
+                   f"workers started and warmed up before): {rates}")
+    if out.get("pose_ms_median") is not None:
+        typer.echo(f"head pose (FitResult.pose_dict(), CPU median): {out['pose_ms_median']:.3f} ms alone, "
+                   f"{out['fit_and_pose_ms_median']:.2f} ms with DLT-S-lambda's fit")
+    if out["eos_ms_median"] is not None:
+        typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
+                   f"{out['eos_ms_median']:.2f} ms with its default contour, "
+                   f"{out['eos_no_contour_ms_median']:.2f} ms without it")
+    if out.get("eos"):
+        e = out["eos"]
+        typer.echo(f"on the {e['faces']} annotated photos (68 points, CPU median): eos fit_shape_and_pose "
+                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms")
+
+
