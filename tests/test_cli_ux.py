@@ -328,32 +328,26 @@ def test_help_texts(capsys, monkeypatch):
         assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all" in text
 
 
-# --- the shape ridge and the hinge weight on the command line ---------------------------------
+# --- the prior on the command line; the research settings are not flags ---------------------
 
-def test_fit_takes_the_shape_ridge_and_hinge_weight(shared_dir, tmp_path, capsys):
-    """``--lambda-s`` shrinks the shape parameters (λ_s·Σ(d_j·s_j)² in the cost); ``--hinge-weight``
-    reaches FitOptions.prior_hinge_weight; the MUCT setting equals SHAPE_RIDGE_SETTING in the library."""
+def test_fit_takes_the_prior_and_refuses_the_research_settings(shared_dir, capsys):
+    """``--prior normals-hinge --lambda 4.5`` is the library's fit with those options; the
+    evaluation's research settings (shape ridge, hinge weight) are no flags (exit 2)."""
     import numpy as np
 
     from candidefit import fit_landmarks, load_model, read_landmarks
-    from candidefit.fit.options import SHAPE_RIDGE_SETTING
 
     pts = shared_dir / "images" / "einstein.pts"
     base = ["fit", "--landmarks", pts, "--image-size", 817, 1024, "--json"]
-    code, out, _ = _run(capsys, base)
+    code, out, _ = _run(capsys, [*base, "--prior", "normals-hinge", "--lambda", 4.5])
     assert code == 0
-    free = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
-    code, out, _ = _run(capsys, [*base, "--prior", "normals-hinge", "--hinge-weight", 10, "--lambda", 4.5,
-                                 "--lambda-s", 1500])
-    assert code == 0
-    ridge = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
-    assert np.linalg.norm(ridge) < 0.8 * np.linalg.norm(free)
-    lib = fit_landmarks(read_landmarks(pts), "ibug68", load_model(), image_size=(817, 1024), **SHAPE_RIDGE_SETTING)
-    np.testing.assert_allclose(ridge, lib.shape, rtol=1e-9, atol=1e-12)
-    for flag, value in (("--lambda-s", "-1"), ("--hinge-weight", "nan")):
+    shape = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
+    lib = fit_landmarks(read_landmarks(pts), "ibug68", load_model(), image_size=(817, 1024), prior="normals-hinge",
+                        lambda_t=4.5)
+    np.testing.assert_allclose(shape, lib.shape, rtol=1e-9, atol=1e-12)
+    for flag, value in (("--lambda-s", "1500"), ("--hinge-weight", "10"), ("--shape-ridge", "uniform")):
         code, _, err = _run(capsys, [*base, flag, value])
-        assert code == 2
-        assert _errors(err) and _errors(err)[0].startswith(f"candidefit: error: {flag} must be")
+        assert code == 2 and flag in err
 
 
 # --- a fresh clone, second round: demo's table and errors, output folders ---------------------
@@ -566,28 +560,3 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
     _, where, _ = _run(capsys, ["model", "path", "--model", "link.wfm"])
     expected = str(Path(model_path).resolve())
     assert info.splitlines()[0] == f"CANDIDE-3 model {expected}" and where.splitlines()[-1] == f"using: {expected}"
-
-
-def test_fit_takes_the_shape_ridge_weights(shared_dir, capsys):
-    """``--shape-ridge`` reaches FitOptions.shape_ridge: a name or one comma-separated weight per
-    shape unit (the same fit as the library's); bad values are one error naming the flag (a wrong
-    count is found where the fit is prepared, for the landmark file)."""
-    import numpy as np
-
-    from candidefit import fit_landmarks, load_model, read_landmarks
-
-    pts = shared_dir / "images" / "einstein.pts"
-    base = ["fit", "--landmarks", pts, "--image-size", 817, 1024, "--json", "--lambda-s", 3000]
-    weights = [0.0] * 13 + [5.0]
-    m = load_model()
-    for arg, value in (("observability", "observability"), (",".join(map(str, weights)), tuple(weights))):
-        code, out, _ = _run(capsys, [*base, "--shape-ridge", arg])
-        assert code == 0
-        shape = np.asarray(list(json.loads(out)["faces"][0]["shape"].values()), float)
-        lib = fit_landmarks(read_landmarks(pts), "ibug68", m, image_size=(817, 1024), lambda_s=3000.0,
-                            shape_ridge=value)
-        np.testing.assert_allclose(shape, lib.shape, rtol=1e-9, atol=1e-12)
-    for value in ("steep", "1,2,x", "1,2", ",".join(["1"] * 13 + ["-1"])):
-        code, _, err = _run(capsys, [*base, "--shape-ridge", value])
-        assert code == 2
-        assert len(_errors(err)) == 1 and "--shape-ridge must" in _errors(err)[0], err

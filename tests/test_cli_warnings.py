@@ -137,7 +137,7 @@ def test_every_parameter_name_has_one_flag():
 
     walk(typer.main.get_command(app))
     assert {n: f for n, f in seen.items() if len(f) > 1} == {}
-    assert flag_names()["lambda_t"] == "--lambda" and flag_names()["prior_hinge_weight"] == "--hinge-weight"
+    assert flag_names()["lambda_t"] == "--lambda" and flag_names()["lambda_c"] == "--lambda-c"
     assert flag_names()["noise_px"] == "--noise" and flag_names()["path"] == "--model"
 
 

@@ -298,19 +298,27 @@ class PhotoChunk(WorkUnit):
         return len(self.files)
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        from candidefit.photo.pipeline import fit_image
+        from candidefit.photo.each import fit_each
 
         out: list[dict[str, Any]] = []
-        for path in self.files:
-            try:
-                fit = fit_image(path, state.detector(config), all_faces=config.all_faces, model=state.model,
-                                options=config.options, min_score=config.min_score,
-                                max_pixels=config.max_pixels, fitters=state.fitters)
-                out += _image_rows(self, state, config, len(out), fit, path)
-                if config.overlays and fit.faces:
-                    state.write_overlay(fit, config, self, path)
-            except Exception as exc:  # noqa: BLE001 - recorded against this photo; the others go on
-                out.append(face_row(state.model, self._base(len(out), item=path), error=error_message(exc)))
+        try:
+            detector = state.detector(config)
+        except Exception as exc:  # noqa: BLE001 - no detector: each photo's row says why
+            return [face_row(state.model, self._base(k, item=p), error=error_message(exc))
+                    for k, p in enumerate(self.files)]
+
+        def rows_of(k: int, fit) -> list[dict[str, Any]]:
+            rows = _image_rows(self, state, config, len(out), fit, self.files[k])
+            if config.overlays and fit.faces:
+                state.write_overlay(fit, config, self, self.files[k])
+            return rows
+
+        for path, rows in fit_each(self.files, detector, rows_of, all_faces=config.all_faces,
+                                   model=state.model, options=config.options, min_score=config.min_score,
+                                   max_pixels=config.max_pixels, fitters=state.fitters):
+            # an exception: recorded against this photo; the others went on
+            out += rows if isinstance(rows, list) else [face_row(state.model, self._base(len(out), item=path),
+                                                                 error=error_message(rows))]
         return out
 
 

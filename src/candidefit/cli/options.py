@@ -38,14 +38,6 @@ class Fitting:
     prior: Annotated[str | None, typer.Option(
         "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, area-normals or turn-hinge "
         "(docs/estimator.md).")] = None
-    lambda_s: Annotated[float | None, typer.Option(
-        "--lambda-s", help="Weight λ_s of the ridge on the shape parameters (default 0; with --prior normals-hinge "
-        "--hinge-weight 10 --lambda 4.5 --lambda-s 1500: SHAPE_RIDGE_SETTING of docs/estimator.md).")] = None
-    shape_ridge: Annotated[str | None, typer.Option(
-        "--shape-ridge", help="Weight per shape unit of the --lambda-s ridge: uniform (default), observability, or "
-        "one comma-separated weight per shape unit (docs/estimator.md).")] = None
-    prior_hinge_weight: Annotated[float | None, typer.Option(
-        "--hinge-weight", help="Weight β of the fold penalty of --prior normals-hinge (default 100).")] = None
     lambda_c: Annotated[float | None, typer.Option(
         "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")] = None
     camera: Annotated[str | None, typer.Option(
@@ -62,8 +54,6 @@ class Fitting:
         from candidefit.fit.options import merge_options
 
         given = {f.name: getattr(self, f.name) for f in fields(self)}
-        if self.shape_ridge is not None:
-            given["shape_ridge"] = _shape_ridge_arg(self.shape_ridge)
         return merge_options(None, {k: v for k, v in given.items() if v is not None})
 
 
@@ -162,19 +152,6 @@ MaxPixelsOpt = typer.Option(
     None, "--max-pixels",
     help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).",
 )
-
-
-def _shape_ridge_arg(text: str):
-    """``--shape-ridge``: a name (``FitOptions.shape_ridge`` validates it), or comma-separated
-    numbers as a tuple of floats."""
-    parts = [t.strip() for t in text.split(",")]
-    if len(parts) == 1:
-        return parts[0]
-    try:
-        return tuple(float(t) for t in parts)
-    except ValueError:
-        raise InputError(f"--shape-ridge must be uniform, observability or comma-separated numbers (one weight "
-                         f"per shape unit), got {text!r}") from None
 
 
 def max_pixels_limit(value: int | None) -> int:

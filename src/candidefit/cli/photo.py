@@ -1,30 +1,17 @@
-"""Command functions for photos and videos: ``fit``, ``track`` and ``demo``.
+"""``fit``, ``track`` and ``demo``: photos and videos (registered by :mod:`candidefit.cli.app`).
 
-They are plain Typer command functions; :mod:`candidefit.cli.app` registers them
-(``app.command()(fit)`` ...). Every problem with one input (an unreadable or non-image file,
-an image without a face, a corrupt video, a file that cannot be written) is printed as one
-line ``candidefit: error: FILE: message`` on stderr and the other inputs are still processed.
-
-Every exception while one input is processed (a bug included) is reported against that input
-on one line, and the batch goes on. Inputs of the same file stem get distinct output names
-(``x``, ``x-2``, in input order; a warning line says so, and ``notes`` in the JSON).
-
-Exit status: 0 when every input was processed, 1 when some failed, 2 when nothing could be
-done (every input failed, a bad option, or an output folder that cannot be written), 128 +
-the signal number when interrupted by SIGINT (130) or SIGTERM (143): the outputs committed
-so far stay, the input in progress leaves nothing (``track`` keeps its frames done as the
-``NAME_track.partial`` set).
-
-``--json`` prints exactly one JSON object on stdout: for one input the per-image object
-(``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``, ``outputs``; plus ``error``
-if it failed), for several inputs ``{"images": [per-image object, ...]}``.
+A problem with one input (unreadable, no face, a corrupt video, an output that cannot be written)
+is one line ``candidefit: error: FILE: message`` on stderr, and the other inputs still go on
+(inputs of the same file stem get distinct output names: ``x``, ``x-2``, with a warning line).
+Exit status: 0 every input done, 1 some failed, 2 nothing done (or a bad option), 130/143
+interrupted (``track`` keeps a video's frames done as ``NAME_track.partial``). ``--json`` prints
+one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) for several.
 """
 
 from __future__ import annotations
 
 import os
 import signal
-import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -63,71 +50,33 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-
 #: What to try when a detector finds no face, by --detector (MediaPipe has no such settings).
 _NO_FACE_HINTS = {"dlib": " (try --upsample 2 or --cnn)"}
 
 
-def _error(message) -> None:
-    """``candidefit: error: MESSAGE`` as exactly one stderr line (:func:`cli_common.error_line`)."""
-    error_line(printable(message))
-
-
-def _warning(message) -> None:
-    """``candidefit: warning: MESSAGE`` as exactly one stderr line (:func:`cli_common.warning_line`)."""
-    warning_line(printable(message))
-
-
-def _warning_counter(counts: Counter) -> Callable[[int, object], None]:
-    """A tracker's ``on_frame(k, face)`` that counts the frame's warnings in ``counts``."""
-    return lambda _k, face: _count_warnings(counts, face)
-
-
-def _count_warnings(counts: Counter, face) -> None:
-    """Count a tracked frame's warning codes in ``counts`` (key ``''``: frames with any)."""
-    codes = set(face.result.warning_codes) if face is not None else set()
-    if codes:
-        counts.update(codes | {""})
-
-
 def _check_faces(source, faces) -> None:
-    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``, one line
-    each) and refuse the input if a face's result is not finite (NaN or inf somewhere).
-
-    Raises
-    ------
-    FitError
-        A face whose :attr:`FitResult.finite` is False (nothing of this input is written).
-    """
+    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
+    input (:class:`FitError`, nothing written) if a face's result is not finite."""
     for k, face in enumerate(faces):
         for w in face.result.warnings:
-            _warning(f"{source}: face {k}: {w}")
+            warning_line(f"{source}: face {k}: {w}")
     bad = [k for k, face in enumerate(faces) if not face.result.finite]
     if bad:
         raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
                        "nothing written for this input")
 
 
-def _echo(message) -> None:
-    """``message`` as exactly one stdout line, escaped as the stderr lines are (:func:`cli_common.stdout_line`)."""
-    stdout_line(printable(message))
-
-
 def _input_error(source, exc: Exception) -> str:
-    """One line reporting ``exc`` against the input ``source``: ``SOURCE: message``.
+    """One line reporting ``exc`` against the input ``source``: ``SOURCE: message`` (an error naming
+    the input already is kept as it is; an unexpected exception, a bug, is shown with its type).
 
-    An error that names the input already is kept as it is; one naming another file (an
-    output) or none gets the input in front; an unexpected exception (a bug) is shown with
-    its type. Library argument names become flags (:func:`cli_common.cli_message`); line
-    breaks are escaped when the line is printed (:func:`cli_common.error_line`).
+    >>> _input_error("a.jpg", ValueError("boom"))
+    'a.jpg: internal error (ValueError): boom'
     """
-    if isinstance(exc, CandidefitError):
-        msg = cli_message(exc)
-        if getattr(exc, "path", None) != str(source):
-            msg = f"{source}: {msg}"
-    else:
-        msg = f"{source}: internal error ({type(exc).__name__}): {exc}"
-    return msg
+    if not isinstance(exc, CandidefitError):
+        return f"{source}: internal error ({type(exc).__name__}): {exc}"
+    msg = cli_message(exc)
+    return msg if getattr(exc, "path", None) == str(source) else f"{source}: {msg}"
 
 
 GltfOpt = typer.Option(
@@ -150,13 +99,6 @@ def _check_tracking(smooth: float | None, settle_frames: int) -> None:
         ExponentialSmoother(smooth)
     if settle_frames < 1:
         raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
-
-
-def _no_face(res, detector_name: str, path) -> InputError:
-    """The error of a photo without a face to fit: how many faces scored below ``--min-score``
-    and what to try (:data:`_NO_FACE_HINTS`)."""
-    low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
-    return InputError(f"no face found{low}{_NO_FACE_HINTS.get(detector_name, '')}", path)
 
 
 class _Tally:
@@ -239,7 +181,6 @@ def fit(
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
     """
     from candidefit.model.lookup import load_model
-    from candidefit.photo.outputs import output_names
 
     _check_mesh_frame(mesh_frame)
     images = _fit_photos(images, image, image_size, landmarks)
@@ -248,20 +189,14 @@ def fit(
     m = load_model(model)
     _check_scheme(scheme, m)
     out_dir = _fit_output_dir(output, images, image, gltf)
-    max_px = max_pixels_limit(max_pixels)
     detect = landmarks is None
-    job = _FitJob(detection.detector() if detect else None, detection.detector_name,
-                  detection.used() if detect else {}, out_dir, json_out,
-                  fit_kw={"landmarks": landmarks, "scheme": scheme, "all_faces": all_faces, "model": m,
-                          "options": options, "image_size": image_size, "min_score": detection.min_score,
-                          "max_pixels": max_px},
-                  write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame})
+    job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame)
     inputs: list = images if images else [None]
     note_cold_kernels()
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
-    names = output_names([Path(p if p is not None else landmarks or "landmarks").stem for p in inputs])
-    for path, (name, note) in zip(inputs, names, strict=True):  # one iteration per photo
-        job.run(path, path if path is not None else landmarks, name, note)
+    job.run(inputs, [p if p is not None else landmarks for p in inputs], landmarks=landmarks, scheme=scheme,
+            all_faces=all_faces, options=options, image_size=image_size, min_score=detection.min_score,
+            max_pixels=max_pixels_limit(max_pixels))
     job.finish(json_out, "images")
 
 
@@ -318,58 +253,66 @@ def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None,
     return out_dir
 
 
-class _FitJob(_Tally):
-    """``fit``'s work on one input after another: fit, check, write and report it, or report
-    its error on one line and go on."""
+class _PhotoJob(_Tally):
+    """``fit``'s and ``demo``'s work on photos (:func:`candidefit.photo.each.fit_each`): each one
+    fitted, checked, written and reported, or its error reported on one line."""
 
-    def __init__(self, detector, detector_name: str, used: dict, out_dir: Path | None, json_out: bool, *,
-                 fit_kw: dict, write_kw: dict) -> None:
+    def __init__(self, detection: Detection, detect: bool, out_dir: Path | None, text: bool, **write_kw) -> None:
         super().__init__()
-        self.detector, self.detector_name, self.used = detector, detector_name, used
-        self.out_dir, self.json_out, self.fit_kw, self.write_kw = out_dir, json_out, fit_kw, write_kw
+        self.detector = detection.detector() if detect else None
+        self.detector_name, self.used = detection.detector_name, detection.used() if detect else {}
+        self.out_dir, self.text, self.write_kw = out_dir, text, write_kw
+        self.fitted: list = []  # (source, ImageFit) of each photo done
 
-    def run(self, path: Path | None, source, name: str, note: str | None) -> None:
-        """Fit the photo ``path`` (None: the ``--image-size`` form), named ``source`` in messages."""
-        from candidefit.photo.pipeline import fit_image
+    def run(self, inputs: list, sources: list, **fit_kw) -> None:
+        """Fit ``inputs`` (paths; None: the ``--image-size`` form), named ``sources`` in messages."""
+        from candidefit.photo.each import fit_each
+        from candidefit.photo.outputs import output_names
 
-        entry: dict = {"image": None if path is None else stored_path(path), "faces": []}
-        notes = {"notes": [note]} if note is not None and self.out_dir is not None else {}
-        try:
-            if notes:
-                _warning(f"{source}: {note}")
-            res = fit_image(path, self.detector, **self.fit_kw)
+        names = output_names([Path(p).stem for p in sources])
+        notes = [{"notes": [note]} if note is not None and self.out_dir is not None else {} for _, note in names]
+        for source, n in zip(sources, notes, strict=True):
+            if n:
+                warning_line(f"{source}: {n['notes'][0]}")
+
+        def done(k: int, res):
             if not res.faces:
-                raise _no_face(res, self.detector_name, path)
-            _check_faces(source, res.faces)
-            entry = self._written(res, name, notes)
+                low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
+                raise InputError(f"no face found{low}{_NO_FACE_HINTS.get(self.detector_name, '')}", inputs[k])
+            _check_faces(sources[k], res.faces)
+            if self.out_dir is None:
+                return res, {**res.to_dict(), **self.used}
+            from candidefit.photo.outputs import write_outputs
+
+            return res, write_outputs(res, self.out_dir, name=names[k][0], extra={**self.used, **notes[k]},
+                                      **self.write_kw)
+
+        fits = fit_each(inputs, self.detector, done, model=self.write_kw["model"], **fit_kw)
+        for k, (path, outcome) in enumerate(fits):
+            if isinstance(outcome, Exception):
+                self.n_failed += 1
+                error_line(_input_error(sources[k], outcome))
+                self.entries.append({"image": None if path is None else stored_path(path), "faces": [], **self.used,
+                                     **notes[k], "error": str(outcome)})
+                continue
+            res, entry = outcome
             self.n_ok += 1
-            if not self.json_out:
-                self._report(source, res, entry)
-        except Exception as exc:  # noqa: BLE001 - reported against this input; the batch goes on
-            self.n_failed += 1
-            _error(_input_error(source, exc))
-            entry.update({**self.used, **notes, "error": str(exc)})
-        self.entries.append(entry)
-
-    def _written(self, res, name: str, notes: dict) -> dict:
-        """The input's entry: its outputs written into the folder, or (no folder) the result alone."""
-        from candidefit.photo.outputs import write_outputs
-
-        if self.out_dir is None:
-            return {**res.to_dict(), **self.used}
-        return write_outputs(res, self.out_dir, name=name, extra={**self.used, **notes}, **self.write_kw)
+            self.entries.append(entry)
+            self.fitted.append((sources[k], res))
+            if self.text:
+                self._report(sources[k], res, entry)
 
     def _report(self, source, res, entry: dict) -> None:
         """The text lines of a fitted input: the faces, each face's line, the files written."""
         what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
                 else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
-        _echo(f"{source}: {what} in {res.timing['total']:.2f} s")
+        stdout_line(f"{source}: {what} in {res.timing['total']:.2f} s")
         for k, face in enumerate(res.faces):
-            _echo(_face_line(k, face))
+            stdout_line(_face_line(k, face))
         if self.out_dir is not None:
             o = entry["outputs"]
-            _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o["overlay"], o["json"]]
-                                         if p))
+            stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o["overlay"],
+                                                                 o["json"]] if p))
 
 
 def _frame_bar() -> ProgressBar:
@@ -496,7 +439,7 @@ class _TrackJob(_Tally):
         entry: dict = {"video": stored_path(video), **self.used}
         try:
             if note is not None:
-                _warning(f"{video}: {note}")
+                warning_line(f"{video}: {note}")
                 entry["notes"] = [note]
             counts: Counter = Counter()
             if self.entries:  # a fresh tracker for every video
@@ -506,14 +449,14 @@ class _TrackJob(_Tally):
             self._check(video, res, counts)
             self.n_ok += 1
             if not self.json_out:
-                _echo(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
+                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
                       + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else []),
                                    *(res.files[k] for k in ("openface", "gltf") if res.files.get(k)),
                                    res.files["json"]]))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             self.n_failed += 1
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
-            _error(cli_message(exc) if live else _input_error(video, exc))
+            error_line(cli_message(exc) if live else _input_error(video, exc))
             entry["error"] = str(exc)
         self.entries.append(entry)
 
@@ -534,14 +477,14 @@ class _TrackJob(_Tally):
         also one line per frame instead of the bar."""
         from candidefit.photo.live import pose_line
 
-        count = _warning_counter(counts)
-        if self.source is None or self.json_out:
-            return count
-        names = self.model.animation_unit_names
+        live, names = self.source is not None and not self.json_out, self.model.animation_unit_names
 
         def on_frame(index, face):
-            count(index, face)
-            _echo(pose_line(index, face, names))
+            codes = set(face.result.warning_codes) if face is not None else set()
+            if codes:  # key '': the frames with any
+                counts.update(codes | {""})
+            if live:
+                stdout_line(pose_line(index, face, names))
 
         return on_frame
 
@@ -552,10 +495,10 @@ class _TrackJob(_Tally):
         from candidefit.util.signals import Interrupted
 
         if counts:
-            _warning(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
+            warning_line(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
                      + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
         for w in res.warnings:
-            _warning(w)
+            warning_line(w)
         if not res.complete:
             written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
             stderr_line(printable(f"{video}: interrupted after {res.n_frames} frames; "
@@ -630,21 +573,16 @@ def demo(
     max_px = max_pixels_limit(max_pixels)
     m = load_model(model)
     check_output_dir(output)
-    detector = detection.detector()
-    used = detection.used()
+    job = _PhotoJob(detection, True, output, False, model=m)
     note_cold_kernels()
-    tally, rows = _Tally(), []
-    for name in names:  # four photos
-        row = _demo_fit(folder / name, detector, detection.detector_name, used, output, tally, model=m,
-                        options=options, max_pixels=max_px, min_score=detection.min_score)
-        rows += [(name, *row)] if row else []
+    job.run([folder / n for n in names], [folder / n for n in names], options=options, max_pixels=max_px,
+            min_score=detection.min_score)  # four photos, the default pick
     if json_out:
-        _print_json({"output": str(output), **used, "images": tally.entries})
-    elif rows:  # no table when no photo was fitted (each one's error line says why)
-        _demo_table(rows, f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}")
-        if tally.n_ok:  # only when something was written
-            _echo(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
-    tally.finish(False, "images")
+        _print_json({"output": str(output), **job.used, "images": job.entries})
+    elif job.fitted:  # no table when no photo was fitted (each one's error line says why)
+        _demo_table(job.fitted, f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}")
+        stdout_line(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
+    job.finish(False, "images")
 
 
 def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
@@ -661,34 +599,7 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
     return folder, names
 
 
-def _demo_fit(path: Path, detector, detector_name: str, used: dict, output: Path, tally: _Tally,
-              **fit_kw) -> tuple | None:
-    """Fit and write one demo photo (its entry in ``tally``); return its table row after the
-    name (faces, pose, rmse, e_flip, seconds), or None when it failed (its error line printed)."""
-    from candidefit.photo.outputs import write_outputs
-    from candidefit.photo.pipeline import fit_image
-
-    try:
-        t = time.perf_counter()
-        res = fit_image(path, detector, **fit_kw)  # the default pick
-        if not res.faces:
-            raise _no_face(res, detector_name, path)
-        _check_faces(path, res.faces)
-        entry = write_outputs(res, output, model=fit_kw["model"], extra=used)
-        r = res.faces[0].result
-        row = (f"{len(res.faces)} of {res.n_detected}", pose_of(r), r.reprojection_rmse_px, r.e_flip,
-               time.perf_counter() - t)
-        tally.entries.append(entry)
-        tally.n_ok += 1
-        return row
-    except Exception as exc:  # noqa: BLE001 - reported against this photo; the others go on
-        tally.n_failed += 1
-        _error(_input_error(path, exc))
-        tally.entries.append({"image": stored_path(path), "faces": [], **used, "error": str(exc)})
-        return None
-
-
-def _demo_table(rows: list, title: str) -> None:
+def _demo_table(fitted: list, title: str) -> None:
     """``demo``'s table of the fitted photos on stdout."""
     from rich.console import Console
     from rich.table import Table
@@ -696,7 +607,9 @@ def _demo_table(rows: list, title: str) -> None:
     table = Table(title=printable(title))
     for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
         table.add_column(col, justify="left" if col == "image" else "right")
-    for name, n, p, rmse, ef, dt in rows:
+    for path, res in fitted:
+        r, p = res.faces[0].result, pose_of(res.faces[0].result)
         ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
-        table.add_row(name, n, ypr, f"{rmse:.2f}", str(ef), f"{dt:.2f}")
+        table.add_row(Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{r.reprojection_rmse_px:.2f}",
+                      str(r.e_flip), f"{res.timing['total']:.2f}")
     Console().print(table)

@@ -1,0 +1,36 @@
+"""Fit a list of inputs, one outcome each: :func:`fit_each`, the loop of ``fit``, ``demo`` and the
+batch's photo units."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+__all__ = ["fit_each"]
+
+
+def fit_each(inputs: Sequence, detector=None, then: Callable[[int, Any], Any] | None = None,
+             **fit_kwargs) -> Iterator[tuple[Any, Any]]:
+    """Fit each input in turn with :func:`~candidefit.photo.pipeline.fit_image` (one model's
+    Fitters shared by all) and yield ``(input, outcome)``: the :class:`ImageFit`, or
+    ``then(k, fit)`` when given (``k``: the input's index; e.g. write its outputs), or the exception
+    that stopped this input (the others still go on; an interruption is not caught).
+
+    ``fit_kwargs`` go to every ``fit_image`` call (``model=``, ``options=``, ``landmarks=`` ...).
+
+    >>> [(path, str(outcome)) for path, outcome in fit_each(["missing.jpg"])]
+    [('missing.jpg', 'missing.jpg: image file not found')]
+    """
+    from candidefit.fit.fitter import Fitters
+    from candidefit.model.lookup import load_model
+    from candidefit.photo.pipeline import fit_image
+
+    model = fit_kwargs.pop("model", None) or load_model()
+    fitters = fit_kwargs.pop("fitters", None) or Fitters(model)
+    for k, source in enumerate(inputs):
+        try:
+            fit = fit_image(source, detector, model=model, fitters=fitters, **fit_kwargs)
+            outcome = fit if then is None else then(k, fit)
+        except Exception as exc:  # noqa: BLE001 - this input's outcome; the others go on
+            outcome = exc
+        yield source, outcome
