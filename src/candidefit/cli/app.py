@@ -1,11 +1,6 @@
-"""The ``candidefit`` command line (Typer).
-
-Every command reports user errors (:class:`~candidefit.errors.InputError`, and the parser's
-usage errors: unknown option or command, a value of the wrong type or range) as one line on
-stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no traceback.
-:func:`main` maps the outcomes to exit statuses (0, 1 partial batch, 2 user error, 130
-interrupted) and keeps library warnings off the terminal.
-"""
+"""The ``candidefit`` command line (Typer): the app, the model commands and :func:`main`, which
+turns every user error (an InputError, a usage error) into one line ``candidefit: error: ...``
+and exit status 2, no traceback."""
 
 from __future__ import annotations
 
@@ -47,7 +42,7 @@ app.add_typer(model_app, name="model")
 
 
 def _print_version(value: bool) -> None:
-    """``--version``: print ``candidefit VERSION`` (:data:`candidefit._version.__version__`), exit 0."""
+    """``--version``: print ``candidefit VERSION`` and exit."""
     if value:
         from candidefit._version import __version__
 
@@ -91,15 +86,10 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
-    landmarks: str = typer.Option(
-        "ibug68", "--landmarks",
-        help=f"Landmark scheme: {SCHEMES}, or a CSV file (point,vertex[,contour][,edge_vertex,edge_t][,name]).",
-    ),
+    landmarks: str = typer.Option("ibug68", "--landmarks", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
     lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
-    full: bool = typer.Option(
-        False, "--full-columns",
-        help="Correlate the full columns of A and S instead of the rows of the feature-point vertices.",
-    ),
+    full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
+                              "landmarks' rows)."),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -180,7 +170,6 @@ def model_install(
     candidefit model install --model FILE
     """
     from candidefit.model.lookup import install_model
-    from candidefit.util.paths import shown_path
 
     if file is not None and model is not None and file != model:
         raise InputError("give the .wfm file once: FILE or --model FILE, not two files")
@@ -188,25 +177,22 @@ def model_install(
     if file is None:
         raise InputError("give the .wfm file to install: candidefit model install FILE (or --model FILE)")
     dest = install_model(file)
-    stdout_line(shown_path(f"installed {file} -> {dest}"))
+    stdout_line(f"installed {file} -> {dest}")
 
 
 @model_app.command("path", cls=HelpCommand)
 def model_path(model: Path | None = ModelOpt):
     """Print where the model is found (and every place searched)."""
     from candidefit.model.lookup import find_model, model_search_path
-    from candidefit.util.paths import shown_path
 
     for how, p in model_search_path(model):
-        stdout_line(shown_path(f"{how}: {p}{'  (exists)' if p.is_file() else ''}"))
-    # the file read: the path 'info' and the results show
-    stdout_line(shown_path(f"using: {find_model(model).resolve()}"))
+        stdout_line(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
+    stdout_line(f"using: {find_model(model).resolve()}")  # the file read: the path 'info' and the results show
 
 
 def _one_blas_thread() -> None:
-    """Fits work on matrices of a few hundred entries, where BLAS threads only add overhead
-    (measured: 3x slower with OpenBLAS's default threads on 2 cores); worker processes
-    (``evaluate --jobs``) give the parallelism instead."""
+    """One BLAS thread: fits work on matrices of a few hundred entries (OpenBLAS's threads: 3x
+    slower on 2 cores); worker processes give the parallelism."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -216,22 +202,9 @@ def _one_blas_thread() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; return its exit status.
-
-    Exit status: 0 success; 1 a batch where some inputs failed (or an unexpected
-    :class:`~candidefit.errors.CandidefitError`); 2 a user error (bad option or file, unknown
-    command, no command) or a batch where nothing succeeded; 130 interrupted (Ctrl-C). Every
-    error is exactly one line on stderr, ``candidefit: error: ...``; no traceback.
-
-    Library warnings (NumPy/SciPy ``RuntimeWarning`` ...) are not shown: the fit records what
-    matters in the result's ``warnings`` (unless Python's own ``-W`` / ``PYTHONWARNINGS``
-    options ask for them).
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        The arguments after the program name (default ``sys.argv[1:]``).
-    """
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); return its exit status: 0
+    success, 1 some inputs failed, 2 a user error or nothing done, 130 interrupted. Library
+    warnings are not shown (unless ``-W`` or ``PYTHONWARNINGS`` ask for them)."""
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
     with warnings.catch_warnings(), _sigint_noted() as interrupted:
         if not sys.warnoptions:
@@ -248,9 +221,8 @@ def main(argv: list[str] | None = None) -> int:
 
 @contextmanager
 def _sigint_noted() -> Iterator[Callable[[], bool]]:
-    """Ctrl-C raises KeyboardInterrupt as usual, and is also noted: an interrupt can surface as
-    another exception (an interrupted import of a C extension is an ``ImportError``), which is
-    then reported as the interruption it was. Yields ``interrupted()`` -> bool."""
+    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``): an interrupt
+    that surfaces as another exception (an interrupted import) is reported as one."""
     noted: list[int] = []
 
     def on_sigint(signum, frame):
@@ -299,21 +271,14 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
 
 
 def _is_usage_error(exc: Exception) -> bool:
-    """A command-line usage error of Typer's parser.
-
-    Typer >= 0.20 bundles its own Click (``typer._click``; no ``click`` package is installed)
-    whose exceptions derive from ``typer.TyperException``; older Typer uses Click's. Both carry
-    ``exit_code`` and ``format_message()``, which is what is checked (no import of either).
-    """
+    """A usage error of the parser (Typer's bundled Click or Click: both carry ``exit_code`` and
+    ``format_message()``)."""
     return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
 
 
 def _usage_error(exc: Any, argv: list[str] | None) -> int:
-    """One error line for a usage error (exit status 2); the help of a bare group goes to stdout.
-
-    ``candidefit`` (or ``candidefit model``) without a command prints the help on stdout, then
-    one error line ``candidefit: error: missing command`` on stderr, and exits with 2.
-    """
+    """One error line for a usage error, exit status 2 (a group without a command: its help on
+    stdout, then ``candidefit: error: missing command ...``)."""
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or _command_path(sys.argv[1:] if argv is None else argv)
     message = exc.format_message().strip()

@@ -17,21 +17,25 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import (
-    SCHEMES,
     JsonOpt,
     ModelOpt,
     ProgressBar,
     capped_to_cpus,
+    error_line,
     interruptible,
-    printable,
     stderr_line,
+    stdout_line,
     warning_line,
 )
 from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.options import (
+    AllFacesOpt,
     Detection,
     Fitting,
+    ImageSizeOpt,
     MaxPixelsOpt,
+    ProgressOpt,
+    SchemeOpt,
     check_image_size,
     max_pixels_limit,
     shared_options,
@@ -60,37 +64,27 @@ def _rate(faces_per_s: float) -> str:
     return f"{faces_per_s:.1f} faces/s"
 
 
-def _items_bar(enabled: bool) -> ProgressBar:
-    """The progress bar of ``batch`` on stderr: items done of the total, items/s, the ETA."""
-    return ProgressBar("batch", "items", eta=True, enabled=enabled)
-
-
 @interruptible("the partitions written are kept; run the same command to resume")
 @shared_options(detection=("detector_name", "upsample", "cnn", "min_score"))
 def batch(
-    inputs: list[Path] = typer.Argument(..., help="Photos, folders (recursive), videos, landmark files (.pts, .json) "
-                                        "and MUCT-style landmark tables (.csv).", show_default=False),
-    output: Path = typer.Option(..., "-o", "--output", help="Folder of the Parquet dataset (created).",
-                                show_default=False),
-    scheduler: str | None = typer.Option(None, "--scheduler", help="Address of a running Dask scheduler "
-                                         "(tcp://host:8786); default: a local cluster."),
-    workers: int | None = typer.Option(None, "--workers", min=1,
-                                       help="Local worker processes (default and at most: one per usable CPU)."),
+    inputs: list[Path] = typer.Argument(..., help="Photos, folders, videos, landmark files and MUCT-style tables.",
+                                        show_default=False),
+    output: Path = typer.Option(..., "-o", "--output", help="Folder of the Parquet dataset.", show_default=False),
+    scheduler: str | None = typer.Option(None, "--scheduler", help="A Dask scheduler's address (default: a local "
+                                         "cluster)."),
+    workers: int | None = typer.Option(None, "--workers", min=1, help="Local workers (default and at most: the "
+                                       "usable CPUs)."),
     every: int = typer.Option(1, "--every", min=1, help="Fit every K-th video frame."),
-    image_size: tuple[int, int] | None = typer.Option(None, "--image-size", show_default=False,
-                                                      help="Width and height of landmark files without a photo."),
-    scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of landmark files: {SCHEMES} or a CSV."),
+    image_size: tuple[int, int] | None = ImageSizeOpt,
+    scheme: str = SchemeOpt,
     chunk_size: int = typer.Option(250, "--chunk-size", min=1, help="MUCT table rows per work unit."),
-    video_chunk: int = typer.Option(3000, "--video-chunk", min=1, help="Video frames per work unit (a killed run "
-                                    "resumes at the first range not written)."),
-    overlays: bool = typer.Option(False, "--overlays", help="Also write each photo's overlay, JSON and meshes "
-                                  "under OUT/_overlays/."),
-    resume: bool = typer.Option(False, "--resume", help="Keep the partitions on disk and fit the rest (the "
-                                "default)."),
+    video_chunk: int = typer.Option(3000, "--video-chunk", min=1, help="Video frames per work unit."),
+    overlays: bool = typer.Option(False, "--overlays", help="Also write each photo's outputs under OUT/_overlays/."),
+    resume: bool = typer.Option(False, "--resume", help="Keep the partitions on disk, fit the rest (the default)."),
     restart: bool = typer.Option(False, "--restart", help="Remove the dataset and start again."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Also refit the units that hold a failure."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr."),
-    all_faces: bool = typer.Option(False, "--all-faces", help="Fit every detected face scoring at least --min-score."),
+    progress: bool = ProgressOpt,
+    all_faces: bool = AllFacesOpt,
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # --detector, --upsample, --cnn, --min-score
     max_pixels: int | None = MaxPixelsOpt,
@@ -110,16 +104,13 @@ def batch(
     max_px = max_pixels_limit(max_pixels)
     check_image_size(image_size)
     m = load_model(model)
-    with _items_bar(progress and not json_out) as bar, _restart_named():
+    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _restart_named():
         summary = run([str(p) for p in inputs], output, scheduler=scheduler, workers=workers, options=options,
                       detector=DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn),
-                      all_faces=all_faces, min_score=detection.min_score,
-                      every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
-                      video_chunk=video_chunk, max_pixels=max_px,
-                      overlays=overlays, resume=not restart, retry_failed=retry_failed, model=m,
-                      progress=bar,
-                      report=lambda line: stderr_line(printable(line)),
-                      warn=lambda line: warning_line(printable(line)))
+                      all_faces=all_faces, min_score=detection.min_score, every=every, image_size=image_size,
+                      scheme=scheme, chunk_size=chunk_size, video_chunk=video_chunk, max_pixels=max_px,
+                      overlays=overlays, resume=not restart, retry_failed=retry_failed, model=m, progress=bar,
+                      report=stderr_line, warn=warning_line)
     _report(summary, json_out)
 
 
@@ -127,14 +118,13 @@ def _report(s, json_out: bool) -> None:
     """The failures of a run (one line each, at most those the summary lists), then its summary
     (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
     for line in s.failed:
-        stderr_line(printable(f"candidefit: error: {line}"))
+        error_line(line)
     if s.failures > len(s.failed):
-        stderr_line(f"candidefit: error: ... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
+        error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
     if json_out:
         _print_json(s.to_dict())
     else:
-        typer.echo(printable(
-            f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units, {s.units_run} run now); "
-            f"{s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on {s.workers} worker(s)"))
+        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units, {s.units_run} run "
+                    f"now); {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on {s.workers} worker(s)")
     if s.failures:
         raise typer.Exit(1 if s.faces else 2)

@@ -18,6 +18,7 @@ from candidefit.cli.common import (
     printable,
     warning_line,
 )
+from candidefit.cli.options import Detection, MaxFramesOpt, SeedOpt, shared_options
 from candidefit.errors import InputError
 
 __all__ = ["bench"]
@@ -43,7 +44,7 @@ bench = typer.Typer(cls=legacy_group(_old_spelling), invoke_without_command=True
 def _methods(
     ctx: typer.Context,
     faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
+    seed: int = SeedOpt,
     method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
     repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
     eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
@@ -83,12 +84,11 @@ def _methods(
 
 @bench.command("video", cls=HelpCommand)
 @interruptible("the benchmark was not finished (no figures reported)")
+@shared_options(detection=("detector_name", "detect_scale"))
 def bench_video(
     video: Path = typer.Argument(..., help="The video to track.", show_default=False),
-    detector_name: str = typer.Option("mediapipe", "--detector", help="mediapipe or dlib."),
-    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Stop after N frames."),
-    detect_scale: str = typer.Option("auto", "--detect-scale", help="With --detector dlib: scale of dlib's face "
-                                     "scan, auto or a number in (0, 1], as for track."),
+    detection: Detection = Detection(detector_name="mediapipe"),  # --detector, --detect-scale
+    max_frames: int | None = MaxFramesOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
@@ -99,7 +99,8 @@ def bench_video(
     from candidefit.evaluation.bench import run_video_benchmark
     from candidefit.model.lookup import load_model
 
-    out = run_video_benchmark(load_model(model), video, detector_name, max_frames, detect_scale=detect_scale)
+    out = run_video_benchmark(load_model(model), video, detection.detector_name, max_frames,
+                              detect_scale=detection.detect_scale)
     if json_out:
         print_json(out)
         return

@@ -1,7 +1,6 @@
-"""Pieces shared by the command modules (:mod:`candidefit.cli.app`, :mod:`candidefit.cli.photo`,
-:mod:`candidefit.cli.batch`, :mod:`candidefit.cli.evaluate`): the common options, the
-one-JSON-object printer and the one-line stderr messages, the one progress-bar builder, the
-decorators of every command (:func:`interruptible`, :func:`output_kept_only_if_written`)."""
+"""What the command modules share: the common options, the flags of library arguments, the
+one-JSON-object printer, the one-line messages, the progress bar, the commands' decorators and
+help classes."""
 
 from __future__ import annotations
 
@@ -12,15 +11,15 @@ from typing import Any
 
 import typer
 
-from candidefit.util.paths import output_folder, shown_path  # noqa: F401 - output_folder: this module's API (cli.view)
+from candidefit.util.paths import output_folder, shown_path
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "flag_names", "cli_message", "error_line", "warning_line",
            "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
            "output_kept_only_if_written", "capped_to_cpus",
            "note_cold_kernels", "interruptible", "printable"]
 
-#: Written in a help text, replaced by the landmark scheme names of the registry
-#: (:data:`candidefit.fit.schemes.SCHEME_NAMES`) when the help is shown (no NumPy import at start-up).
+#: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
+#: in when the help is shown (no NumPy import at start-up).
 SCHEMES = "{schemes}"
 
 #: The plain metavar of each of Typer's type labels (``<float>``, ``<int range>``) in ``--help``.
@@ -77,10 +76,8 @@ def cli_message(exc) -> str:
 
 
 def print_json(obj) -> None:
-    """Write ``obj`` as exactly one JSON object on stdout (NaN and inf are refused): the whole
-    text is built first, then written with SIGINT/SIGTERM held back
-    (:func:`candidefit.util.signals.signals_deferred`), so that stdout gets all of it or none
-    (a signal while a slow reader holds the write up is acted on once it is written)."""
+    """Write ``obj`` as exactly one JSON object on stdout (NaN and inf refused), with SIGINT and
+    SIGTERM held back while it is written: stdout gets all of it or none."""
     from candidefit.util.signals import signals_deferred
 
     text = json.dumps(obj, indent=2, allow_nan=False) + "\n"  # ASCII (ensure_ascii)
@@ -89,10 +86,8 @@ def print_json(obj) -> None:
 
 
 def _write_all(text: str) -> None:
-    """Write ``text`` to stdout and flush, all of it: a write into a pipe that a signal
-    interrupts returns after the bytes the pipe took, and ``sys.stdout`` then drops the rest
-    (its buffer's ``write`` returns the count, which the text layer ignores): the bytes go
-    through the buffer in a loop until every one is written."""
+    """Write all of ``text`` to stdout and flush (a write that a signal interrupts returns the
+    bytes taken, which the text layer ignores: the rest go in a loop)."""
     buffer = getattr(sys.stdout, "buffer", None)
     if buffer is None:  # a text-only stream (a test's capture)
         sys.stdout.write(text)
@@ -111,18 +106,18 @@ def stderr_line(text: str) -> None:
 
 
 def stdout_line(text: str) -> None:
-    """Write ``text`` as exactly one line on stdout, escaped as :func:`stderr_line` does (a
-    ``wrote FILE`` line naming a file with a line break or an escape sequence)."""
+    """Write ``text`` as exactly one line on stdout (:func:`_one_line`)."""
     _write_line(sys.stdout, text)
 
 
 def _one_line(text: str, encoding: str | None = "utf-8") -> str:
-    """``text`` as one printable line: line breaks and other control characters (from a file
-    name, say) written as escapes (``\\n``, ``\\x1b``), and characters ``encoding`` cannot
-    encode (a non-UTF-8 file name's surrogates) as backslash escapes, so that printing it is one
-    line and never fails; a non-UTF-8 name's bytes as ``\\xff``, as
-    :func:`candidefit.util.paths.shown_path` shows them."""
-    text = _CONTROL.sub(lambda m: repr(m.group())[1:-1], _shown(str(text)))
+    """``text`` as one printable line: control characters as escapes, characters ``encoding``
+    cannot encode as backslash escapes, a non-UTF-8 file name's bytes as ``\\xff``.
+
+    >>> print(_one_line("a\\nb\\x1b[31m.png"))
+    a\\nb\\x1b[31m.png
+    """
+    text = _CONTROL.sub(lambda m: repr(m.group())[1:-1], printable(text))
     encoding = encoding or "utf-8"
     try:
         return text.encode(encoding, "backslashreplace").decode(encoding, "replace")
@@ -135,11 +130,12 @@ def _write_line(stream, text: str) -> None:
     stream.flush()
 
 
-def _shown(text: str) -> str:
+def printable(text) -> str:
+    """``text`` with file-name bytes that are not UTF-8 shown as ``\\xff`` escapes."""
     try:
-        return shown_path(text)
+        return shown_path(str(text))
     except UnicodeEncodeError:  # a surrogate no file name decodes to: left to the backslash escapes
-        return text
+        return str(text)
 
 
 def error_line(message: str) -> None:
@@ -153,9 +149,8 @@ def warning_line(message: str) -> None:
 
 
 def note_cold_kernels() -> None:
-    """Say on stderr, in one line, that the first fit will compile the fitting kernels, when
-    numba's on-disk cache lacks them (:func:`candidefit.fit.kernels.cache_is_cold`; nothing
-    when it holds them)."""
+    """One stderr line saying that the first fit compiles the fitting kernels, when numba's cache
+    lacks them."""
     from candidefit.fit.kernels import cache_is_cold
 
     if cache_is_cold():
@@ -166,20 +161,8 @@ def note_cold_kernels() -> None:
 
 
 def capped_to_cpus(value: int, flag: str) -> int:
-    """A worker count given by ``flag`` (``--jobs``, ``--workers``), at most the usable CPUs
-    (:func:`candidefit.util.workers.usable_cpus`; one warning line when capped): the rule of
-    every command that starts processes.
-
-    Parameters
-    ----------
-    value : int
-    flag : str
-        The option, for the warning.
-
-    Returns
-    -------
-    int
-    """
+    """The worker count ``value`` of ``flag`` (``--jobs``, ``--workers``), at most the usable CPUs
+    (one warning line when capped)."""
     from candidefit.util.workers import usable_cpus
 
     n = usable_cpus()
@@ -189,19 +172,10 @@ def capped_to_cpus(value: int, flag: str) -> int:
     return value
 
 
-def printable(text) -> str:
-    """``text`` with file-name bytes that are not UTF-8 shown as ``\\xff`` escapes."""
-    from candidefit.util.paths import shown_path
-
-    return shown_path(str(text))
-
-
 def interruptible(tail: str = "the input in progress was not written"):
     """Decorator: run the command with SIGINT and SIGTERM raising
-    :class:`candidefit.util.signals.Interrupted` (temporary files are removed on the way out);
-    an interruption is reported on one line, ``candidefit: interrupted (SIGINT): ...``, and
-    the exit status is ``128 + signal`` (also when the signal finds the command blocked in a
-    library's C code, which the watchdog of ``signals_raise`` then ends at once)."""
+    :class:`candidefit.util.signals.Interrupted`; an interruption is one line
+    (``candidefit: interrupted (SIGTERM): ..., TAIL``) and exit status ``128 + signal``."""
     import functools
     import signal
 
@@ -231,9 +205,8 @@ def interruptible(tail: str = "the input in progress was not written"):
 
 
 def output_kept_only_if_written(command):
-    """Decorator of a command with an ``output`` (``-o``) folder: a folder the command created
-    stays only if something was written into it (:func:`output_folder`; a run that fails writes
-    nothing and leaves no empty folder)."""
+    """Decorator of a command with an ``output`` folder: a folder it created stays only if
+    something was written into it."""
     import functools
 
     @functools.wraps(command)
@@ -245,36 +218,17 @@ def output_kept_only_if_written(command):
 
 
 class ProgressBar:
-    """A rich progress bar on stderr, as a ``progress(done, total)`` callback: ``LABEL``, the bar,
-    done/total, the rate (``UNIT/s``, when ``unit`` is given), the time elapsed and, with ``eta``,
-    the time remaining; drawn from the first call until the ``with`` block ends (never drawn when
-    nothing calls it, nor when ``enabled`` is false).
+    """A rich progress bar on stderr as a ``progress(done, total)`` callback (``LABEL``, the bar,
+    done/total, ``UNIT/s`` with ``unit``, the time elapsed, the time remaining with ``eta``), drawn
+    from the first call until the ``with`` block ends.
 
-    When stderr is not a terminal (redirected to a file), the bar is plain lines instead
-    (``LABEL: 40/200 (20%), 0:01:10 elapsed``): one at each further 10% or after
-    :attr:`PLAIN_EVERY_S` seconds, never sooner than :attr:`PLAIN_MIN_S` after the previous one
-    (a short run prints none), and a last one when the block ends if any was printed.
-
-    Parameters
-    ----------
-    label : str
-        The text before the bar.
-    unit : str, optional
-        What is counted, for the rate column (``frames`` → ``12.34 frames/s``); None: no rate column.
-    decimals : int
-        Digits after the point of the rate.
-    eta : bool
-        Also the time remaining (``ETA 0:00:12``).
-    transient : bool
-        Remove the bar when the block ends (else the last state stays on stderr).
-    enabled : bool
-        False: the callback does nothing.
+    On a stderr that is not a terminal: plain lines (``LABEL: 40/200 (20%), 0:01:10 elapsed``) at
+    each further 10% or after :attr:`PLAIN_EVERY_S`, never sooner than :attr:`PLAIN_MIN_S` after
+    the previous one, and a last one at the end if any was printed.
     """
 
-    #: Plain lines (stderr not a terminal): at most this long between two (seconds).
-    PLAIN_EVERY_S = 30.0
-    #: Plain lines: at least this long between two, and before the first (seconds).
-    PLAIN_MIN_S = 10.0
+    PLAIN_EVERY_S = 30.0  #: plain lines: at most this long between two (seconds)
+    PLAIN_MIN_S = 10.0  #: plain lines: at least this long between two, and before the first
 
     def __init__(self, label: str, unit: str | None = None, *, decimals: int = 1, eta: bool = False,
                  transient: bool = False, enabled: bool = True):
@@ -365,8 +319,8 @@ class ProgressBar:
 
 
 def _plain_help(param, ctx) -> None:
-    """Make one parameter's ``--help`` entry plain: ``FLOAT``/``PATH``/``INT INT`` instead of Typer's
-    ``<float>``/``<path>``/``<int,int>`` (nothing for a flag), and :data:`SCHEMES` filled in."""
+    """One parameter's ``--help`` entry plain (``FLOAT``, ``INT INT``, not Typer's ``<float>``,
+    ``<int,int>``) and :data:`SCHEMES` filled in."""
     if param.help and SCHEMES in param.help:
         from candidefit.fit.schemes import SCHEME_NAMES
 
@@ -390,7 +344,7 @@ class _PlainArgument(typer.core.TyperArgument):
 
 
 class _PlainHelpParams:
-    """The parameters of a command or group with plain metavars and the scheme names (:func:`_plain_help`)."""
+    """The parameters of a command or group, plain (:func:`_plain_help`)."""
 
     def get_params(self, ctx):  # noqa: D102 - Click's API
         params = super().get_params(ctx)  # type: ignore[misc]
@@ -400,11 +354,11 @@ class _PlainHelpParams:
 
 
 class HelpCommand(_PlainHelpParams, typer.core.TyperCommand):
-    """A command whose ``--help`` shows plain metavars and the scheme names (:func:`_plain_help`)."""
+    """A command with a plain ``--help`` (:func:`_plain_help`)."""
 
 
 class HelpGroup(_PlainHelpParams, typer.core.TyperGroup):
-    """The command group of :class:`HelpCommand` (its own ``--version`` and ``--help`` plain too)."""
+    """A command group with a plain ``--help`` (:func:`_plain_help`)."""
 
 
 def legacy_group(rewrite):

@@ -31,16 +31,10 @@ from candidefit.cli.common import (
     stderr_line,
     warning_line,
 )
+from candidefit.cli.options import SeedOpt
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
-
-#: The flag of each argument of the evaluation's configurations (EvaluationConfig, AflwConfig).
-FLAGS = {"trials": "--trials", "seed": "--seed", "noise_px": "--noise", "landmarks": "--landmarks",
-         "lambda_t": "--lambda", "lambda_c": "--lambda-c", "jobs": "--jobs", "variants": "--variants",
-         "images": "--images", "muct": "--muct", "subset": "--subset", "faces": "--faces", "aflw": "--aflw",
-         "jaw": "--jaw", "sets": "--landmarks"}
-
 
 def _old_spelling(args: list[str], commands: set[str]) -> tuple[list[str], str] | None:
     """``evaluate --data DATA ...``, ``evaluate --prior-study ...`` and ``evaluate OPTIONS`` (synthetic)
@@ -81,7 +75,6 @@ VariantsOpt = typer.Option(None, "--variants", help="Comma-separated variants (d
 LambdaOpt = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior.")
 LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1].")
 NoSweepsOpt = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps.")
-SeedOpt = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0).")
 
 
 def _prepare(output: Path | None, model: Path | None, jobs: int):
@@ -104,7 +97,6 @@ def _run(label: str, run, write, output: Path | None, json_out: bool, summary, s
     command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``, or with ``--json``
     the one JSON object ``summary(result)``."""
     from candidefit.util.jsonable import to_jsonable
-    from candidefit.util.paths import shown_path
 
     note_cold_kernels()
     bar = ProgressBar(label, eta=True, transient=True)
@@ -114,7 +106,7 @@ def _run(label: str, run, write, output: Path | None, json_out: bool, summary, s
     if output is not None:
         written = write(result, output, _command_line())
         if not json_out:
-            stderr_line(shown_path(f"wrote {len(written)} files to {output}"))
+            stderr_line(f"wrote {len(written)} files to {output}")
     if json_out:
         print_json(to_jsonable(summary(result)))
     else:
@@ -160,8 +152,8 @@ def synthetic(
     seed: int = SeedOpt,
     noise_px: float = typer.Option(1.0, "--noise", help="Pixel noise σ (px)."),
     landmarks: str = typer.Option("ibug68", "--landmarks", help="Landmark scheme: ibug68 or all."),
-    jaw: str = typer.Option("silhouette", "--jaw", help="Jaw-line points: silhouette (on the projected outline, "
-                            "dynamic contour) or vertices (fixed vertices, fixed contour)."),
+    jaw: str = typer.Option("silhouette", "--jaw", help="Jaw-line points: silhouette (dynamic contour) or vertices "
+                            "(fixed)."),
     lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
     no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
     json_out: bool = JsonOpt, model: Path | None = ModelOpt,
@@ -181,8 +173,8 @@ def real(
     images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
                                        "where there are (default ../shared/images)."),
     no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
-    detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, every photo through dlib and "
-                                 "mediapipe (landmark and fit error, e_flip, time)."),
+    detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
+                                 "mediapipe."),
     lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
     no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
     json_out: bool = JsonOpt, model: Path | None = ModelOpt,

@@ -1,14 +1,10 @@
-"""The fitting and detection options shared by ``fit``, ``track``, ``demo`` and ``batch``,
-declared once, and the one place that checks them and turns them into library objects.
+"""The options that several commands take, declared once: the fitting options (:class:`Fitting`),
+the detection options (:class:`Detection`) and the others (``MaxPixelsOpt`` ...).
 
-Each option is declared once, as a field of :class:`Fitting` (the ten fitting options) or
-:class:`Detection` (the five detection options): its type, flag, help and default. A command
-takes them as one parameter, ``fitting: Fitting = Fitting()``, which the decorator
-:func:`shared_options` shows to Typer as the fields' options (the ``--help`` of every command
-lists them where that parameter stands) and hands to the command as one object, parsed:
-``fitting.options()`` is the :class:`~candidefit.fit.options.FitOptions`, ``detection.detector()``
-the detector, checked once before any input is read. A bad value is an
-:class:`~candidefit.errors.InputError` naming its flag (exit 2).
+A command takes ``fitting: Fitting = Fitting()`` (``detection: Detection = Detection()``) and is
+decorated with :func:`shared_options`: Typer sees one option per field, the command gets the
+object, whose :meth:`Fitting.options` are the FitOptions and :meth:`Detection.detector` the
+detector, checked before any input is read.
 """
 
 from __future__ import annotations
@@ -20,26 +16,26 @@ from typing import Annotated, get_type_hints
 
 import typer
 
+from candidefit.cli.common import SCHEMES
 from candidefit.errors import InputError
 
-__all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "max_pixels_limit", "check_image_size"]
+__all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
+           "ProgressOpt", "MaxFramesOpt", "SeedOpt", "max_pixels_limit", "check_image_size"]
 
 
 @dataclass(frozen=True)
 class Fitting:
-    """The ten fitting options as parsed (:func:`shared_options`): ``fitting.options()`` is their
-    :class:`~candidefit.fit.options.FitOptions`."""
+    """The fitting options as parsed (:func:`shared_options`)."""
 
     method: Annotated[str, typer.Option(
-        "--method", help="Fitting procedure: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.",
-    )] = "DLT-S-lambda"
+        "--method", help="Fitting method: DLT-S-lambda, DLT-S, DLT-lambda, DLT, WP-S, A, A6, A-WP, A6-WP.")] = \
+        "DLT-S-lambda"
     lambda_t: Annotated[float | None, typer.Option(
-        "--lambda", help="Weight of the topology prior (default 10).")] = None
+        "--lambda", help="Weight λ_t of the topology prior (default 10).")] = None
     prior: Annotated[str | None, typer.Option(
-        "--prior", help="Topology prior: normals (Eq. 9, default), normals-hinge, area-normals or turn-hinge "
-        "(docs/estimator.md).")] = None
+        "--prior", help="Topology prior: normals (default), normals-hinge, area-normals or turn-hinge.")] = None
     lambda_c: Annotated[float | None, typer.Option(
-        "--lambda-c", help="Correlation threshold of the parameter subsets, in (0, 1].")] = None
+        "--lambda-c", help="Correlation threshold λ_c of the parameter subsets, in (0, 1].")] = None
     camera: Annotated[str | None, typer.Option(
         "--camera", help="Camera: projective, pinhole or weak (default: the method's).")] = None
     focal_length: Annotated[float | None, typer.Option(
@@ -48,9 +44,7 @@ class Fitting:
         "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")] = "dynamic"
 
     def options(self):
-        """The :class:`~candidefit.fit.options.FitOptions` of these options, checked by
-        :func:`candidefit.fit.options.merge_options`; an option not given (None) keeps the
-        method's default."""
+        """The FitOptions of these options (checked; an option not given keeps the method's default)."""
         from candidefit.fit.options import merge_options
 
         given = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -59,35 +53,22 @@ class Fitting:
 
 @dataclass(frozen=True)
 class Detection:
-    """The five detection options as parsed (:func:`shared_options`), checked once before any
-    input is read (:meth:`check`, also by :meth:`detector`): a bad setting is one error line
-    naming its flag (exit status 2), not one per input."""
+    """The detection options as parsed (:func:`shared_options`), checked once (:meth:`check`)."""
 
     upsample: Annotated[int | None, typer.Option(
-        "--upsample", help="dlib upsampling 0-4 (default auto: 0 and 1 merged, 2 for small images with no face).",
-    )] = None
+        "--upsample", help="dlib upsampling 0-4 (default: automatic).")] = None
     cnn: Annotated[bool, typer.Option(
-        "--cnn", help="dlib's CNN face detector (finds more turned faces; ~20x slower).")] = False
+        "--cnn", help="dlib's CNN face detector (more turned faces, ~20x slower).")] = False
     detect_scale: Annotated[str, typer.Option(
-        "--detect-scale",
-        help="Scale of dlib's face scan: auto (large images scanned downscaled, track's re-detection scaled to the "
-             "previous face) or a number in (0, 1], e.g. 1 (full scale) or 0.5; landmarks stay full resolution.",
-    )] = "auto"
+        "--detect-scale", help="Scale of dlib's face scan: auto or a number in (0, 1].")] = "auto"
     detector_name: Annotated[str, typer.Option(
-        "--detector",
-        help="Face and landmark detector: dlib (68 iBUG points) or mediapipe (478 Face Mesh points, all 65 action "
-             "units), which needs: pip install 'candidefit\\[mediapipe]'",
-    )] = "dlib"
+        "--detector", help="dlib (68 points) or mediapipe (478), which needs pip install 'candidefit\\[mediapipe]'")] \
+        = "dlib"
     min_score: Annotated[float | None, typer.Option(
-        "--min-score",
-        help="Lowest detector score of a face (default 0.05, measured for the HOG detector: real faces 0.07 and up); "
-             "lower ones are ignored.",
-        show_default=False,
-    )] = None
+        "--min-score", help="Lowest detector score of a face (default 0.05).", show_default=False)] = None
 
     def check(self) -> None:
-        """The one check of the detection options, whatever the input (also ``fit --landmarks``,
-        which detects nothing)."""
+        """The one check of the detection options, whatever the input."""
         import math
 
         from candidefit.photo.detectors import check_detector_settings
@@ -118,8 +99,8 @@ _GROUPS = {"fitting": Fitting, "detection": Detection}
 def shared_options(**only: tuple[str, ...]):
     """Decorator of a command with a ``fitting: Fitting`` and/or a ``detection: Detection``
     parameter: Typer sees, in its place, one option per field of the class (in the order of the
-    fields, or of ``only[name]``: the fields the command takes); the command gets them as one
-    object of the class (a field not taken keeps its default)."""
+    fields, or of ``only[name]``: the fields the command takes), with the parameter's default's
+    values; the command gets them as one object of the class (a field not taken keeps its default)."""
 
     def decorate(command):
         signature = inspect.signature(command)
@@ -132,7 +113,7 @@ def shared_options(**only: tuple[str, ...]):
             hints = get_type_hints(cls, include_extras=True)
             names = only.get(p.name, tuple(f.name for f in fields(cls)))
             groups[p.name] = (cls, names)
-            defaults = {f.name: f.default for f in fields(cls)}
+            defaults = {f.name: getattr(p.default, f.name, f.default) for f in fields(cls)}  # the command's default
             params += [inspect.Parameter(n, p.kind, default=defaults[n], annotation=hints[n]) for n in names]
 
         @functools.wraps(command)
@@ -148,10 +129,17 @@ def shared_options(**only: tuple[str, ...]):
     return decorate
 
 
-MaxPixelsOpt = typer.Option(
-    None, "--max-pixels",
-    help="Refuse photos of more pixels, read from the header before decoding (default 40000000; 0 = no limit).",
-)
+# the other options of several commands, declared once
+MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels (default 40000000; 0: no "
+                            "limit).")
+AllFacesOpt = typer.Option(False, "--all-faces", help="Fit every face scoring at least --min-score (default: the "
+                           "largest).")
+ImageSizeOpt = typer.Option(None, "--image-size", show_default=False, help="Width and height in pixels of landmarks "
+                            "without a photo.")
+SchemeOpt = typer.Option("ibug68", "--scheme", help=f"Scheme of the landmark files: {SCHEMES} or a CSV file.")
+ProgressOpt = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr.")
+MaxFramesOpt = typer.Option(None, "--max-frames", min=1, help="Stop after N frames.")
+SeedOpt = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0).")
 
 
 def max_pixels_limit(value: int | None) -> int:

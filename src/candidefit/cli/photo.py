@@ -19,7 +19,6 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import (
-    SCHEMES,
     JsonOpt,
     ModelOpt,
     ProgressBar,
@@ -35,9 +34,14 @@ from candidefit.cli.common import (
 )
 from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.options import (
+    AllFacesOpt,
     Detection,
     Fitting,
+    ImageSizeOpt,
+    MaxFramesOpt,
     MaxPixelsOpt,
+    ProgressOpt,
+    SchemeOpt,
     check_image_size,
     max_pixels_limit,
     shared_options,
@@ -79,26 +83,8 @@ def _input_error(source, exc: Exception) -> str:
     return msg if getattr(exc, "path", None) == str(source) else f"{source}: {msg}"
 
 
-GltfOpt = typer.Option(
-    False, "--gltf",
-    help="Also write NAME_face{k}.morph.glb per face: the units as morph targets, the head pose as node transform.",
-)
-MeshFrameOpt = typer.Option(
-    "y-up", "--mesh-frame",
-    help="Axes of NAME_face{k}.obj/.ply: y-up (x right, y up, z toward the viewer; Blender, three.js) or camera "
-         "(OpenCV: y down, z forward).",
-)
-
-
-def _check_tracking(smooth: float | None, settle_frames: int) -> None:
-    """Refuse a bad ``--smooth`` or ``--settle-frames`` once, before any video is opened (the
-    library's checks, naming the flags)."""
-    from candidefit.photo.warmstart import ExponentialSmoother
-
-    if smooth is not None:
-        ExponentialSmoother(smooth)
-    if settle_frames < 1:
-        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
+MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "
+                            "(OpenCV).")
 
 
 class _Tally:
@@ -142,36 +128,20 @@ def _face_line(k: int, face) -> str:
 @shared_options()
 def fit(
     images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
-    output: Path | None = typer.Option(
-        None, "-o", "--output",
-        help="Folder for NAME.json, NAME_overlay.png, NAME_face{k}.obj/.ply (default: the current folder for IMAGE "
-             "arguments; nothing is written in the --image/--image-size form without -o).",
-    ),
-    all_faces: bool = typer.Option(
-        False, "--all-faces",
-        help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1"
-             " of the best).",
-    ),
-    landmarks: Path | None = typer.Option(
-        None, "--landmarks",
-        help="Landmarks of one face (.pts, .csv, .json) instead of detection.",
-    ),
-    image: Path | None = typer.Option(
-        None, "--image",
-        help="The photo the --landmarks belong to (for its size and the overlay).",
-    ),
-    image_size: tuple[int, int] | None = typer.Option(
-        None, "--image-size",
-        help="Image width and height in pixels, when there is no photo.",
-        show_default=False,
-    ),
-    scheme: str = typer.Option("ibug68", "--scheme", help=f"Scheme of --landmarks: {SCHEMES} or a CSV file."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Output folder (default: the current folder for "
+                                       "IMAGE arguments, none for --image-size)."),
+    all_faces: bool = AllFacesOpt,
+    landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) "
+                                          "instead of detection."),
+    image: Path | None = typer.Option(None, "--image", help="The photo of the --landmarks (its size, the overlay)."),
+    image_size: tuple[int, int] | None = ImageSizeOpt,
+    scheme: str = SchemeOpt,
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
-    gltf: bool = GltfOpt,
+    gltf: bool = typer.Option(False, "--gltf", help="Also write NAME_face{k}.morph.glb (units as morph targets)."),
     mesh_frame: str = MeshFrameOpt,
 ):
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
@@ -325,66 +295,35 @@ def _frame_bar() -> ProgressBar:
 @output_kept_only_if_written
 @shared_options()
 def track(
-    videos: list[Path] | None = typer.Argument(None, help="Video files (mp4, avi, mov, mkv...).",
-                                               show_default=False),
-    source: str | None = typer.Option(
-        None, "--source",
-        help="Live input instead of files: a camera number (0), a stream URL or a video path that OpenCV opens; "
-             "prints the pose and the strongest action units of every frame.",
-    ),
-    output: Path = typer.Option(
-        Path("."), "-o", "--output",
-        help="Folder for NAME_track.csv (+ .parquet with pyarrow) and NAME_overlay.mp4.",
-    ),
-    smooth: float | None = typer.Option(
-        None, "--smooth",
-        help="Exponential smoothing of the action parameters, factor in (0, 1] (default 1 = none).",
-    ),
-    settle_frames: int = typer.Option(
-        10, "--settle-frames",
-        help="Frames whose median shape is then shared by all later frames.",
-    ),
+    videos: list[Path] | None = typer.Argument(None, help="Video files (mp4, avi, mov, mkv...).", show_default=False),
+    source: str | None = typer.Option(None, "--source", help="Live input instead: a camera number, a stream URL or a "
+                                      "video path (one line per frame)."),
+    output: Path = typer.Option(Path("."), "-o", "--output", help="Folder of NAME_track.csv and NAME_overlay.mp4."),
+    smooth: float | None = typer.Option(None, "--smooth", help="Smoothing factor of the action parameters in (0, 1] "
+                                        "(default 1 = none)."),
+    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape the later frames share."),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
-    warm_start: bool = typer.Option(
-        True, "--warm-start/--no-warm-start",
-        help="Start each frame's fit from the previous frame's (checked; a failing warm start is refitted cold). "
-             "--no-warm-start fits every frame cold.",
-    ),
-    detect_every: int = typer.Option(
-        30, "--detect-every", min=1,  # = candidefit.photo.warmstart.DETECT_EVERY_DEFAULT (test_cli_track_detect_every)
-        help="Run the face detector every N frames while the face is tracked (at once when it is lost: "
-             "it jumped, left the frame, or its fit got worse); in between, only the landmarks are placed "
-             "in the box from the previous frame's. 1 = detect every frame.",
-    ),
+    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each fit from the previous "
+                                    "frame's (checked)."),
+    detect_every: int = typer.Option(30, "--detect-every", min=1, help="Detect every N frames while the face is "
+                                     "tracked (at once when lost)."),  # = warmstart.DETECT_EVERY_DEFAULT
     video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
-    max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many frames."),
-    progress: bool = typer.Option(
-        True, "--progress/--no-progress",
-        help="Progress bar with frames per second on stderr.",
-    ),
+    max_frames: int | None = MaxFramesOpt,
+    progress: bool = ProgressOpt,
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
-    columns: str = typer.Option(
-        "long", "--columns",
-        help="Column names of the table: long (yaw_deg, 'animation:AUV11 Jaw drop (AU26/27)') or short "
-             "(SU0, AUV11; docs/formats.md).",
-    ),
-    openface: bool = typer.Option(
-        False, "--openface",
-        help="Also write NAME_track.openface.csv (OpenFace-style columns, AUxx_r; an approximation).",
-    ),
-    gltf: bool = typer.Option(
-        False, "--gltf", help="Also write NAME_track.glb: the units as morph targets, one keyframe per frame."
-    ),
+    columns: str = typer.Option("long", "--columns", help="Column names: long (yaw_deg) or short (SU0, AUV11)."),
+    openface: bool = typer.Option(False, "--openface", help="Also write NAME_track.openface.csv (OpenFace columns)."),
+    gltf: bool = typer.Option(False, "--gltf", help="Also write NAME_track.glb (a keyframe per frame)."),
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""
     videos = _track_videos(videos, source)  # a bad --source is refused before the fitting code loads
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir, output_names
 
-    _check_track_options(max_frames, columns, smooth, settle_frames)
+    _check_track_options(columns, smooth, settle_frames)
     options = fitting.options()
     m = load_model(model)
     check_output_dir(output)
@@ -415,13 +354,16 @@ def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
     return [Path(source_name(source))]
 
 
-def _check_track_options(max_frames: int | None, columns: str, smooth: float | None, settle_frames: int) -> None:
-    """Refuse a bad ``--max-frames``, ``--columns``, ``--smooth`` or ``--settle-frames`` before any video is opened."""
-    if max_frames is not None and max_frames < 1:
-        raise InputError(f"--max-frames must be at least 1, got {max_frames}")
+def _check_track_options(columns: str, smooth: float | None, settle_frames: int) -> None:
+    """Refuse a bad ``--columns``, ``--smooth`` or ``--settle-frames`` before any video is opened."""
+    from candidefit.photo.warmstart import ExponentialSmoother
+
     if columns not in ("long", "short"):
         raise InputError(f"--columns must be long or short, got {columns!r}")
-    _check_tracking(smooth, settle_frames)
+    if smooth is not None:
+        ExponentialSmoother(smooth)  # its check, naming smooth
+    if settle_frames < 1:
+        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
 
 
 class _TrackJob(_Tally):
@@ -449,10 +391,9 @@ class _TrackJob(_Tally):
             self._check(video, res, counts)
             self.n_ok += 1
             if not self.json_out:
-                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote "
-                      + ", ".join([*res.files["table"], *([res.files["video"]] if res.files["video"] else []),
-                                   *(res.files[k] for k in ("openface", "gltf") if res.files.get(k)),
-                                   res.files["json"]]))
+                files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
+                                                if res.files.get(k)), res.files["json"]]
+                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote " + ", ".join(files))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             self.n_failed += 1
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
@@ -496,14 +437,13 @@ class _TrackJob(_Tally):
 
         if counts:
             warning_line(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
-                     + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
+                         + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
         for w in res.warnings:
             warning_line(w)
         if not res.complete:
             written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
-            stderr_line(printable(f"{video}: interrupted after {res.n_frames} frames; "
-                                  + (f"wrote {', '.join(written)} (complete: false)" if written
-                                     else "nothing written")))
+            stderr_line(f"{video}: interrupted after {res.n_frames} frames; "
+                        + (f"wrote {', '.join(written)} (complete: false)" if written else "nothing written"))
             raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
         if res.n_found == 0:
             raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
@@ -552,12 +492,9 @@ def find_demo_images() -> Path:
 @output_kept_only_if_written
 @shared_options()
 def demo(
-    output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder for the overlays and JSON."),
-    images_dir: Path | None = typer.Option(
-        None, "--images",
-        help="Folder holding the demo photos einstein.jpg, image_0010.png, obama.jpg and biden.jpg (those of "
-             "them present are fitted; default ../shared/images).",
-    ),
+    output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder of the overlays and JSON."),
+    images_dir: Path | None = typer.Option(None, "--images", help="Folder of the demo photos (default "
+                                           "../shared/images)."),
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,

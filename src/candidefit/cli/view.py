@@ -11,29 +11,21 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import ModelOpt, output_folder, stderr_line, warning_line
-from candidefit.util.paths import shown_path
+from candidefit.cli.common import ModelOpt, output_folder, stderr_line, stdout_line, warning_line
 
 __all__ = ["view"]
 
 
 def view(
-    source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o; or fit --json's output) or a "
-                                  "NAME_track.csv or .parquet (candidefit track; long or short column names; "
-                                  "each frame's mesh over its own video frame, at most 500 frames embedded)."),
-    output: Path | None = typer.Option(None, "--output", "-o",
-                                       help="The HTML file to write (default: SOURCE with the suffix .html; "
-                                       "missing folders are created, as -o of fit and track)."),
-    serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
-                               "Ctrl-C stops)."),
+    source: Path = typer.Argument(..., help="A result NAME.json (fit) or a NAME_track.csv or .parquet (track)."),
+    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file (default: SOURCE with the suffix "
+                                       ".html)."),
+    serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
     face: int = typer.Option(0, "--face", min=0, help="Which face of a photo result (0: the picked face)."),
-    image: int = typer.Option(0, "--image", min=0, help="Which photo of a fit --json output of several photos "
-                              "({\"images\": [...]}; 0: the first)."),
-    background: Path | None = typer.Option(None, "--background",
-                                           help="Photo or video under the mesh (a track: each frame's own "
-                                           "video frame), instead of the one the result or the track's "
-                                           "manifest names."),
+    image: int = typer.Option(0, "--image", min=0, help="Which photo of a fit --json output of several."),
+    background: Path | None = typer.Option(None, "--background", help="Photo or video under the mesh (default: the "
+                                           "result's own)."),
     model: Path | None = ModelOpt,
 ):
     """Write one self-contained HTML viewer of a fit or a track.
@@ -58,7 +50,7 @@ def view(
         with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
             write_file(out, html)
         under = "" if scene.background is None else ", video frame" if scene.background.video_frame else ", photo"
-        typer.echo(shown_path(f"wrote {out} ({len(scene.frames)} frame(s){under})"))  # on stdout, as fit and track
+        stdout_line(f"wrote {out} ({len(scene.frames)} frame(s){under})")  # on stdout, as fit and track
         if server is not None:
             _serve(server, out)
 
