@@ -26,9 +26,18 @@ def test_the_committed_reference_is_the_generated_text():
 
 
 def _option_names(section: str) -> set[str]:
-    """The option names of a section's table rows (``-o, --output PATH`` -> -o, --output)."""
-    rows = [line.split("`")[1] for line in section.splitlines() if line.startswith("| `")]
+    """The option names of a section's table rows (``-o, --output PATH`` -> -o, --output; a row of the
+    options described as in an earlier command names several: `--model PATH`, `--json`)."""
+    rows = [name for line in section.splitlines() if line.startswith("| `")
+            for name in line.split(" | ")[0].split("`")[1::2]]
     return {tok for row in rows for tok in row.replace(",", " ").replace("/", " ").split() if tok.startswith("-")}
+
+
+def test_an_option_described_above_is_named_in_one_row():
+    """The fitting options of ``track`` are those of ``fit``: one row names them all."""
+    track = render().split("\n## `candidefit track`")[1].split("\n## ")[0]
+    row = next(line for line in track.splitlines() if "`--method TEXT`" in line)
+    assert row.endswith("| as in `candidefit fit` | |") and "`--lambda FLOAT`" in row and "`--min-score FLOAT`" in row
 
 
 def test_every_command_and_option_is_in_the_reference():

@@ -4,8 +4,9 @@ committed output, which ``tests/test_cli_reference.py`` checks is current).
 
 Every command (and subcommand) gets a section: its usage line, its help text (a ``\\b`` paragraph,
 which Click prints unwrapped, as a code block) and a table of its arguments and options as
-``--help`` shows them (names and metavar, help, the ``[default: ...]`` / range notes). Nothing
-is written by hand, so an option added to a command is in the reference once it is regenerated.
+``--help`` shows them (names and metavar, help, the ``[default: ...]`` / range notes); an option
+described exactly so by an earlier command (the shared fitting and detection options, ``--model``
+...) is named in one row per that command instead. Nothing is written by hand.
 """
 
 from __future__ import annotations
@@ -46,8 +47,8 @@ def _help_markdown(text: str | None) -> str:
     return "\n\n".join(out)
 
 
-def _param_row(param: Any, ctx: Any) -> str | None:
-    """The table row of one argument or option (None for a hidden one)."""
+def _param_row(param: Any, ctx: Any) -> tuple[str, str] | None:
+    """The names and the rest of the table row of one argument or option (None for a hidden one)."""
     record = param.get_help_record(ctx)
     if record is None or getattr(param, "hidden", False):
         return None
@@ -56,10 +57,23 @@ def _param_row(param: Any, ctx: Any) -> str | None:
         names = names.upper()
     m = _NOTES.match(help_text or "")
     help_text, notes = (m["help"], m["notes"]) if m else (help_text or "", "")
-    return f"| `{_cell(names)}` | {_cell(help_text)} | {_cell(notes)} |"
+    return f"`{_cell(names)}`", f"{_cell(help_text)} | {_cell(notes)} |"
 
 
-def _section(cmd: Any, ctx: Any) -> list[str]:
+def _rows(cmd: Any, ctx: Any, seen: dict[tuple[str, str], str]) -> list[str]:
+    """The table rows of a command: each parameter's, except those an earlier command (``seen``:
+    row → command) described the same way, which are named in one row per that command."""
+    rows, same = [], {}
+    for row in (r for p in cmd.get_params(ctx) if (r := _param_row(p, ctx)) is not None):
+        if row in seen:
+            same.setdefault(seen[row], []).append(row[0])
+        else:
+            seen[row] = ctx.command_path
+            rows.append(f"| {row[0]} | {row[1]}")
+    return rows + [f"| {', '.join(names)} | as in `{path}` | |" for path, names in same.items()]
+
+
+def _section(cmd: Any, ctx: Any, seen: dict[tuple[str, str], str]) -> list[str]:
     """The Markdown section of one command (a group: its own, then one per subcommand)."""
     path = ctx.command_path
     lines = [f"## `{path}`", ""]
@@ -68,14 +82,14 @@ def _section(cmd: Any, ctx: Any) -> list[str]:
     text = _help_markdown(cmd.help)
     if text:
         lines += [text, ""]
-    rows = [r for p in cmd.get_params(ctx) if (r := _param_row(p, ctx)) is not None]
+    rows = _rows(cmd, ctx, seen)
     if rows:
         lines += ["| argument / option | description | default, range |", "|---|---|---|", *rows, ""]
     subcommands = getattr(cmd, "commands", {})
     if subcommands:
         lines += ["Commands: " + ", ".join(f"`{path} {name}`" for name in subcommands), ""]
     for name, sub in subcommands.items():
-        lines += _section(sub, sub.context_class(sub, info_name=name, parent=ctx))
+        lines += _section(sub, sub.context_class(sub, info_name=name, parent=ctx), seen)
     return lines
 
 
@@ -88,7 +102,7 @@ def render() -> str:
 
     root = typer.main.get_command(app)
     ctx = root.context_class(root, info_name="candidefit")
-    return _HEADER + "\n" + "\n".join(_section(root, ctx)).rstrip("\n") + "\n"
+    return _HEADER + "\n" + "\n".join(_section(root, ctx, {})).rstrip("\n") + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
