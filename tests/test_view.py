@@ -351,8 +351,7 @@ def test_serve_on_a_port_in_use_is_one_line_and_writes_no_page(tmp_path, shared_
         port = taken.getsockname()[1]
         rc, err = _run(["view", str(src), "--serve", "--port", str(port), "-o", str(tmp_path / "p.html"),
                         "--model", str(model_path)], capsys)
-    assert rc == 2 and err == (f"candidefit: error: --port {port} is in use: give another --port, or 0 for a "
-                               "free one\n")
+    assert rc == 2 and err == f"candidefit: error: --port {port} is in use: give another one, or 0 for a free one\n"
     assert not (tmp_path / "p.html").exists()
 
 

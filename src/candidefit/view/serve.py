@@ -75,7 +75,7 @@ class PageServer:
             self._server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
         except OSError as exc:
             why = "is in use" if exc.errno == errno.EADDRINUSE else f"cannot be served ({exc.strerror or exc})"
-            raise InputError(f"port {port} {why}: give another port, or 0 for a free one", param="port") from None
+            raise InputError(f"port {port} {why}: give another one, or 0 for a free one", param="port") from None
         self._server.daemon_threads = True
         self.url = f"http://127.0.0.1:{self._server.server_address[1]}/"
 
