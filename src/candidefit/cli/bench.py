@@ -12,10 +12,11 @@ from candidefit.cli.common import (
     HelpCommand,
     JsonOpt,
     ModelOpt,
+    console,
     interruptible,
     legacy_group,
     print_json,
-    printable,
+    table,
     warning_line,
 )
 from candidefit.cli.options import Detection, MaxFramesOpt, SeedOpt, shared_options
@@ -93,9 +94,6 @@ def bench_video(
     json_out: bool = JsonOpt,
 ):
     """Frames per second of 'track --no-video' per stage on a video."""
-    from rich.console import Console
-    from rich.table import Table
-
     from candidefit.evaluation.bench import run_video_benchmark
     from candidefit.model.lookup import load_model
 
@@ -107,48 +105,38 @@ def bench_video(
     n = out["frames"]
     size = "x".join(str(v) for v in out["frame_size"] or ())
     scale = "" if out["detect_scale"] == "auto" else f" --detect-scale {out['detect_scale']:g}"
-    t = Table(title=printable(f"track --detector {out['detector']}{scale} --no-video: {video} ({n} frames {size}, "
-                               f"face in {out['frames_with_face']})"))
-    for col in ("stage", "ms/frame", "frames/s"):
-        t.add_column(col, justify="left" if col == "stage" else "right")
-    for stage, sec in out["seconds"].items():
-        fps = out["frames_per_second"][stage]
-        t.add_row(stage, f"{1000 * sec / max(n, 1):.2f}", "-" if fps is None else f"{fps:.1f}")
-    Console().print(t)
+    rows = [[stage, f"{1000 * sec / max(n, 1):.2f}", "-" if (fps := out["frames_per_second"][stage]) is None
+             else f"{fps:.1f}"] for stage, sec in out["seconds"].items()]
+    console().print(table(f"track --detector {out['detector']}{scale} --no-video: {video} ({n} frames {size}, face "
+                          f"in {out['frames_with_face']})", ["stage", "ms/frame", "frames/s"], rows))
     cpu = out["cpu_frames_per_second"]
     typer.echo(f"end to end: {out['frames_per_second']['total']:.1f} frames/s wall, "
                + ("-" if cpu is None else f"{cpu:.1f}") + " frames/s CPU time of this process")
+
+
 def _print_bench(out: dict) -> None:
     """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
-    from rich.console import Console
-    from rich.table import Table
-
     load = out.get("load_average")
-    notes = []
-    t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
-                    + (f" (load {load[0]:.1f})" if load else ""))
-    t.add_column("method", no_wrap=True)
-    for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
-        t.add_column(col, justify="right")
-    rows = list(out["methods"].items())
+    notes, methods = [], list(out["methods"].items())
     if out.get("proposed_fixed_contour"):
-        rows.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
+        methods.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
         notes.append("DLT-S-lambda fixed: contour='fixed'")
-    for name, d in rows:
-        t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
-                  f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
+    keys = ("cpu_ms_median", "cpu_ms_p90", "wall_ms_median", "wall_ms_p90", "mse_px2_mean", "e_flip_mean")
+    rows = [[name, *(f"{d[k]:.2f}" for k in keys)] for name, d in methods]
     if out["eos_ms_median"] is not None:
-        notes += _eos_rows(t, out)
-    t.caption = "; ".join(notes) or None
-    Console().print(t)
+        notes += _eos_rows(rows, out)
+    console().print(table(f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
+                          + (f" (load {load[0]:.1f})" if load else ""),
+                          ["method", "CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"], rows,
+                          caption="; ".join(notes) or None))
     _print_bench_lines(out)
 
 
-def _eos_rows(t, out: dict) -> list[str]:
+def _eos_rows(rows: list, out: dict) -> list[str]:
     """Add eos's rows (with and without its contour) to ``bench``'s table; return their notes."""
     for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
-        t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
-                           ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
+        rows.append([label, *(f"{out[f'{key}{part}']:.2f}" for part in
+                              ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", ""])
     notes = ["eos: fit_shape_and_pose with its default contour"]
     ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
               f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"

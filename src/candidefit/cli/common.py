@@ -217,6 +217,27 @@ def output_kept_only_if_written(command):
     return run
 
 
+def console():
+    """A rich console on stdout (a pipe or file gets 200 columns: tables unsquashed)."""
+    from rich.console import Console
+
+    con = Console()
+    return con if con.is_terminal else Console(width=200)
+
+
+def table(title: str, headers: list, rows: list, caption: str | None = None):
+    """A rich table: the first column left-aligned (file names escaped: :func:`printable`), the
+    numbers right-aligned."""
+    from rich.table import Table
+
+    t = Table(title=printable(title), caption=caption)
+    for i, h in enumerate(headers):
+        t.add_column(h, justify="left" if i == 0 else "right", no_wrap=i == 0)
+    for r in rows:
+        t.add_row(*r)
+    return t
+
+
 class ProgressBar:
     """A rich progress bar on stderr as a ``progress(done, total)`` callback (``LABEL``, the bar,
     done/total, ``UNIT/s`` with ``unit``, the time elapsed, the time remaining with ``eta``), drawn

@@ -23,12 +23,14 @@ from candidefit.cli.common import (
     ModelOpt,
     ProgressBar,
     capped_to_cpus,
+    console,
     interruptible,
     legacy_group,
     note_cold_kernels,
     output_kept_only_if_written,
     print_json,
     stderr_line,
+    table,
     warning_line,
 )
 from candidefit.cli.options import SeedOpt
@@ -249,33 +251,13 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
          output, json_out, lambda s: s, lambda s: typer.echo(study_table(s), nl=False))
 
 
-def _console():
-    """A console on stdout; a pipe or file gets the whole table, unsquashed."""
-    from rich.console import Console
-
-    con = Console()
-    return con if con.is_terminal else Console(width=200)
-
-
-def _table(title: str, headers: list, rows: list):
-    """A rich table: the first column left-aligned, the numbers right-aligned."""
-    from rich.table import Table
-
-    t = Table(title=title)
-    for i, h in enumerate(headers):
-        t.add_column(h, justify="left" if i == 0 else "right")
-    for r in rows:
-        t.add_row(*r)
-    return t
-
-
 def _print_aflw(summary: dict) -> None:
     """The AFLW tables on stdout."""
     from candidefit.evaluation.aflw_report import aflw_tables
 
-    con = _console()
+    con = console()
     for title, (headers, rows) in aflw_tables(summary).items():
-        con.print(_table(title, headers, rows))
+        con.print(table(title, headers, rows))
     if summary["skipped"]:
         con.print(f"[yellow]{summary['skipped']} rows skipped[/yellow] (see the warnings)")
     con.print(f"{summary['faces']} faces × {len(summary['landmarks'])} landmark set(s) in "
@@ -287,10 +269,10 @@ def _print_summary(s: dict) -> None:
     against A6-WP; then the fits failed and the time."""
     from candidefit.evaluation.report import main_table, muct_tables
 
-    con = _console()
+    con = console()
     if s["data"] == "muct":
         for title, (headers, rows) in muct_tables(s).items():
-            con.print(_table(title, headers, rows))
+            con.print(table(title, headers, rows))
         if s["skipped"]:
             con.print(f"[yellow]{s['skipped']} of {s['rows']} rows skipped[/yellow] (see the warnings)")
     for g, block in ({} if s["data"] == "muct" else s.get("groups") or {None: s}).items():
@@ -298,7 +280,7 @@ def _print_summary(s: dict) -> None:
         title = (f"{s['data']} faces: {s['trials']}, landmarks {s['landmarks']}, seed {s['seed']}"
                  + (f", noise {s['noise_px']:g} px" if s["noise_px"] is not None else "")) if g is None \
             else f"real faces, group {g}: {len(block['faces'])}"
-        con.print(_table(title, *main_table(block)))
+        con.print(table(title, *main_table(block)))
         comp = block.get("comparison", {}).get("dlt_s_lambda_vs_a6_wp")
         if comp and comp["mse_reduction_pct"] is not None:
             con.print(("" if g is None else f"[{g}] ")
@@ -315,8 +297,6 @@ def _print_summary(s: dict) -> None:
 def _compare_detectors(images: Path, model, detector: str, json_out: bool) -> None:
     """``evaluate real --detector mediapipe``: the photos through dlib and ``detector``
     (:func:`candidefit.evaluation.detectors.compare_detectors`), as a table or one JSON object."""
-    from rich.console import Console
-
     from candidefit.evaluation.detectors import compare_detectors
     from candidefit.photo.detectors import detector_scheme
     from candidefit.util.jsonable import to_jsonable
@@ -338,5 +318,5 @@ def _compare_detectors(images: Path, model, detector: str, json_out: bool) -> No
             for r in out["rows"]]
     headers = ["image", "detector", "faces", "detection s", "landmarks s", "fit s", "landmark error / IOD (points)",
                "rmse px", "e_flip"]
-    Console(width=170).print(_table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)",
+    console().print(table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)",
                                     headers, rows))

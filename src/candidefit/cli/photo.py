@@ -23,13 +23,14 @@ from candidefit.cli.common import (
     ModelOpt,
     ProgressBar,
     cli_message,
+    console,
     error_line,
     interruptible,
     note_cold_kernels,
     output_kept_only_if_written,
-    printable,
     stderr_line,
     stdout_line,
+    table,
     warning_line,
 )
 from candidefit.cli.common import print_json as _print_json
@@ -538,15 +539,10 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
 
 def _demo_table(fitted: list, title: str) -> None:
     """``demo``'s table of the fitted photos on stdout."""
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=printable(title))
-    for col in ("image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"):
-        table.add_column(col, justify="left" if col == "image" else "right")
+    rows = []
     for path, res in fitted:
         r, p = res.faces[0].result, pose_of(res.faces[0].result)
         ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
-        table.add_row(Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{r.reprojection_rmse_px:.2f}",
-                      str(r.e_flip), f"{res.timing['total']:.2f}")
-    Console().print(table)
+        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{r.reprojection_rmse_px:.2f}",
+                     str(r.e_flip), f"{res.timing['total']:.2f}"])
+    console().print(table(title, ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))

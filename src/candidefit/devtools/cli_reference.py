@@ -63,7 +63,8 @@ def _param_row(param: Any, ctx: Any) -> tuple[str, str] | None:
 def _rows(cmd: Any, ctx: Any, seen: dict[tuple[str, str], str]) -> list[str]:
     """The table rows of a command: each parameter's, except those an earlier command (``seen``:
     row → command) described the same way, which are named in one row per that command."""
-    rows, same = [], {}
+    rows: list[str] = []
+    same: dict[str, list[str]] = {}
     for row in (r for p in cmd.get_params(ctx) if (r := _param_row(p, ctx)) is not None):
         if row in seen:
             same.setdefault(seen[row], []).append(row[0])
