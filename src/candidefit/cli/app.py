@@ -27,6 +27,7 @@ from candidefit.cli.common import (
     stdout_line,
 )
 from candidefit.cli.common import print_json as _print_json
+from candidefit.cli.options import LambdaCOpt
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(
@@ -87,7 +88,7 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 @app.command(cls=HelpCommand)
 def subsets(
     landmarks: str = typer.Option("ibug68", "--landmarks", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
-    lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
+    lambda_c: float = LambdaCOpt,
     full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
                               "landmarks' rows)."),
     model: Path | None = ModelOpt,
@@ -95,10 +96,10 @@ def subsets(
 ):
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
     from candidefit.fit.schemes import get_scheme
-    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c, split_parameters
+    from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
-    lc = check_lambda_c(LAMBDA_C_DEFAULT if lambda_c is None else lambda_c)
+    lc = check_lambda_c(lambda_c)
     m = load_model(model)
     scheme = get_scheme(landmarks, m)
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full,

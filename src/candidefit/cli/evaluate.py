@@ -33,7 +33,7 @@ from candidefit.cli.common import (
     table,
     warning_line,
 )
-from candidefit.cli.options import SeedOpt
+from candidefit.cli.options import LambdaCOpt, SeedOpt
 from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
@@ -75,7 +75,6 @@ OutputOpt = typer.Option(None, "-o", "--output", help="Write report.md, plots an
 JobsOpt = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (at most the usable CPUs).")
 VariantsOpt = typer.Option(None, "--variants", help="Comma-separated variants (default all nine).")
 LambdaOpt = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the variants with a prior.")
-LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1].")
 NoSweepsOpt = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps.")
 
 

@@ -20,7 +20,7 @@ from candidefit.cli.common import SCHEMES
 from candidefit.errors import InputError
 
 __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
-           "ProgressOpt", "MaxFramesOpt", "SeedOpt", "max_pixels_limit", "check_image_size"]
+           "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size"]
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,7 @@ SchemeOpt = typer.Option("ibug68", "--scheme", help=f"Scheme of the landmark fil
 ProgressOpt = typer.Option(True, "--progress/--no-progress", help="Progress bar on stderr.")
 MaxFramesOpt = typer.Option(None, "--max-frames", min=1, help="Stop after N frames.")
 SeedOpt = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0).")
+LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1].")  # = LAMBDA_C_DEFAULT
 
 
 def max_pixels_limit(value: int | None) -> int:
