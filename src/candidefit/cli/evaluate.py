@@ -78,6 +78,16 @@ LambdaOpt = typer.Option(10.0, "--lambda", help="Prior weight λ_t of the varian
 NoSweepsOpt = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and noise sweeps.")
 
 
+def _data_set(name: str):
+    """Decorator of the subcommand of a data set: registered, interruptible, its ``-o`` folder kept
+    only if written."""
+    def decorate(command):
+        return evaluate.command(name, cls=HelpCommand)(
+            interruptible("the evaluation was not finished")(output_kept_only_if_written(command)))
+
+    return decorate
+
+
 def _prepare(output: Path | None, model: Path | None, jobs: int):
     """Before the run: refuse an ``-o`` that cannot take the report (a file, an unwritable folder, no
     matplotlib), load the model, cap ``--jobs`` to the usable CPUs."""
@@ -145,9 +155,7 @@ def _evaluation(output: Path | None, json_out: bool, model: Path | None, **confi
          output, json_out, lambda r: r.summary, lambda r: _print_summary(r.summary))
 
 
-@evaluate.command("synthetic", cls=HelpCommand)
-@interruptible("the evaluation was not finished")
-@output_kept_only_if_written
+@_data_set("synthetic")
 def synthetic(
     trials: int = typer.Option(200, "--trials", min=1, help="Number of synthetic faces."),
     seed: int = SeedOpt,
@@ -167,9 +175,7 @@ def synthetic(
                 variants=variants, sweeps=not no_sweeps, jobs=jobs)
 
 
-@evaluate.command("real", cls=HelpCommand)
-@interruptible("the evaluation was not finished")
-@output_kept_only_if_written
+@_data_set("real")
 def real(
     images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
                                        "where there are (default ../shared/images)."),
@@ -192,9 +198,7 @@ def real(
                 lambda_c=lambda_c, variants=variants, sweeps=not no_sweeps, jobs=jobs)
 
 
-@evaluate.command("muct", cls=HelpCommand)
-@interruptible("the evaluation was not finished")
-@output_kept_only_if_written
+@_data_set("muct")
 def muct(
     muct: Path | None = typer.Option(None, "--muct", help="MUCT landmark CSV (default ../shared/muct/muct68.csv)."),
     subset: str = typer.Option("all", "--subset", help="all (5,000 faces) or frontal (camera a, not mirrored: 500)."),
@@ -208,9 +212,7 @@ def muct(
                 lambda_c=lambda_c, variants=variants, jobs=jobs)
 
 
-@evaluate.command("aflw2000", cls=HelpCommand)
-@interruptible("the evaluation was not finished")
-@output_kept_only_if_written
+@_data_set("aflw2000")
 def aflw2000(
     aflw: Path | None = typer.Option(None, "--aflw", help="AFLW2000-3D folder (default ../shared/aflw2000)."),
     landmarks: str = typer.Option("both", "--landmarks", help="Landmark set: pt3d68, reannotated or both."),
@@ -235,9 +237,7 @@ def aflw2000(
          lambda r: _print_aflw(r[0]))
 
 
-@evaluate.command("prior", cls=HelpCommand)
-@interruptible("the evaluation was not finished")
-@output_kept_only_if_written
+@_data_set("prior")
 def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt, json_out: bool = JsonOpt,
           model: Path | None = ModelOpt):
     """The prior study: every prior over a λ_t sweep on MUCT and synthetic faces (Pareto plot with -o)."""
