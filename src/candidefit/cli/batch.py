@@ -1,12 +1,7 @@
-"""The ``batch`` command: every face of photos, folders, videos, landmark files and MUCT tables,
-fitted on a Dask cluster into a resumable Parquet dataset (:func:`candidefit.batch.run`).
-
-Problems with one input (unreadable, no face, a corrupt video) are one warning line each while
-planning, rows with their ``error`` in the dataset, and listed in the summary; the run goes on.
-Exit status: 0 every row fitted, 1 some rows failed, 2 nothing fitted or a user error (a bad
-option, a scheduler that cannot be reached, an output folder of other settings), 130 / 143
-interrupted (the partitions written stay; the same command resumes).
-"""
+"""The ``batch`` command: every face of a collection fitted on Dask into a resumable Parquet
+dataset (:func:`candidefit.batch.run`). A failed input is a row with its ``error``, listed in the
+summary. Exit status: 0 every row fitted, 1 some failed, 2 nothing fitted or a user error, 130/143
+interrupted (the partitions written stay; the same command resumes)."""
 
 from __future__ import annotations
 

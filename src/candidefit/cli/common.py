@@ -34,7 +34,7 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
 
 #: The library arguments that a command's parameter calls otherwise (library name: parameter name).
-ALIASES = {"path": "model", "out": "output", "detector": "detector_name", "inputs": "inputs"}
+ALIASES = {"path": "model", "out": "output", "detector": "detector_name"}
 
 
 def flag_names() -> dict[str, str]:

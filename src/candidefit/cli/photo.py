@@ -341,8 +341,7 @@ def track(
 
 
 def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
-    """The videos of ``track``: the files, or the one ``--source`` (checked: a FIFO would block
-    OpenCV's open for good, refused before the fitting code loads)."""
+    """The videos of ``track``: the files, or the one ``--source`` (checked before the fitting code loads)."""
     from candidefit.photo.live import check_source, source_name
 
     if source is not None and videos:
@@ -468,13 +467,7 @@ def _track_entry(res) -> dict:
 
 def find_demo_images() -> Path:
     """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
-    beside the checkout (or beside the current folder).
-
-    Raises
-    ------
-    InputError
-        If none holds the demo photos.
-    """
+    beside the checkout or the current folder (none: an InputError)."""
     candidates = []
     if os.environ.get("CANDIDEFIT_SHARED"):
         candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")

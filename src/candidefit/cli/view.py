@@ -1,9 +1,5 @@
-"""The ``view`` command: a self-contained HTML page of a fit result or a track table.
-
-Registered by :mod:`candidefit.cli.app` (``app.command()(view)``). Bad input (a JSON that is not
-a candidefit result, a table with missing columns, a result of another model) is one line
-``candidefit: error: FILE: what is missing`` and exit status 2 (:func:`candidefit.cli.app.main`).
-"""
+"""The ``view`` command: a self-contained HTML page of a fit result or a track table (bad input:
+one line ``candidefit: error: FILE: what is missing``, exit status 2)."""
 
 from __future__ import annotations
 
