@@ -1,11 +1,6 @@
-"""The ``candidefit`` command line (Typer).
-
-Every command reports user errors (:class:`~candidefit.errors.InputError`, and the parser's
-usage errors: unknown option or command, a value of the wrong type or range) as one line on
-stderr, ``candidefit: error: FILE:LINE: message``, and exits with status 2; no traceback.
-:func:`main` maps the outcomes to exit statuses (0, 1 partial batch, 2 user error, 130
-interrupted) and keeps library warnings off the terminal.
-"""
+"""The ``candidefit`` command line (Typer): the app, the model commands and :func:`main`, which
+turns every user error (an InputError, a usage error) into one line ``candidefit: error: ...``
+and exit status 2, no traceback."""
 
 from __future__ import annotations
 
@@ -28,12 +23,11 @@ from candidefit.cli.common import (
     ModelOpt,
     cli_message,
     error_line,
-    interruptible,
     stderr_line,
     stdout_line,
-    warning_line,
 )
 from candidefit.cli.common import print_json as _print_json
+from candidefit.cli.options import LambdaCOpt
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(
@@ -49,7 +43,7 @@ app.add_typer(model_app, name="model")
 
 
 def _print_version(value: bool) -> None:
-    """``--version``: print ``candidefit VERSION`` (:data:`candidefit._version.__version__`), exit 0."""
+    """``--version``: print ``candidefit VERSION`` and exit."""
     if value:
         from candidefit._version import __version__
 
@@ -93,24 +87,19 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
-    landmarks: str = typer.Option(
-        "ibug68", "--landmarks",
-        help=f"Landmark scheme: {SCHEMES}, or a CSV file (point,vertex[,contour][,edge_vertex,edge_t][,name]).",
-    ),
-    lambda_c: float = typer.Option(None, "--lambda-c", help="Correlation threshold λ_c in (0, 1] (default 0.3)."),
-    full: bool = typer.Option(
-        False, "--full-columns",
-        help="Correlate the full columns of A and S instead of the rows of the feature-point vertices.",
-    ),
+    landmarks: str = typer.Option("ibug68", "--landmarks", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
+    lambda_c: float = LambdaCOpt,
+    full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
+                              "landmarks' rows)."),
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
     from candidefit.fit.schemes import get_scheme
-    from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c, split_parameters
+    from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
-    lc = check_lambda_c(LAMBDA_C_DEFAULT if lambda_c is None else lambda_c)
+    lc = check_lambda_c(lambda_c)
     m = load_model(model)
     scheme = get_scheme(landmarks, m)
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full,
@@ -148,127 +137,8 @@ def subsets(
             typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
 
 
-@app.command(cls=HelpCommand)
-@interruptible("the benchmark was not finished (no figures reported)")
-def bench(
-    faces: int = typer.Option(50, "--faces", min=1, help="Number of seeded synthetic 68-point faces."),
-    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0)."),
-    method: list[str] | None = typer.Option(None, "--method", help="Only these methods (repeatable)."),
-    repeat: int = typer.Option(3, "--repeat", min=1, help="Fits per face; the face's time is their median."),
-    eos_bench: bool = typer.Option(False, "--eos", help="Also time eos against candidefit on the annotated photos."),
-    video: Path | None = typer.Option(
-        None, "--video", help="Instead: frames/s per stage of 'track --no-video' on this video (--detector)."),
-    detector_name: str | None = typer.Option(None, "--detector", help="With --video: mediapipe (default) or dlib.",
-                                             show_default=False),
-    max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="With --video: stop after N frames."),
-    detect_scale: str = typer.Option(
-        "auto", "--detect-scale", help="With --video --detector dlib: scale of dlib's face scan, auto or a number "
-        "in (0, 1] (e.g. 1 or 0.5), as for track."),
-    model: Path | None = ModelOpt,
-    json_out: bool = JsonOpt,
-):
-    """Time every fitting method: CPU and wall time per fit on seeded synthetic faces.
-
-    Every method: median and p90 on the fixed, seeded faces (one thread; DLT-S-lambda also with a fixed contour).
-
-    fit_many: steady-state faces/s with 1 and 2 workers held by the Fitter, started and warmed up first.
-
-    Its timed call fits the faces repeated to at least 1,000; the start-up is reported on its own.
-
-    The CPU time per face of the workers and of this process.
-
-    eos fit_shape_and_pose on the same faces, with and without its contour (with eos-py): the ratios to candidefit.
-    """
-    if video is not None:  # the video benchmark (cli/photo.py)
-        from candidefit.cli.photo import bench_video
-
-        return bench_video(video, detector_name or "mediapipe", max_frames, model, json_out, detect_scale)
-    given = [flag for flag, v in (("--detector", detector_name is not None), ("--max-frames", max_frames is not None),
-                                  ("--detect-scale", detect_scale != "auto")) if v]
-    if given:
-        raise InputError(f"{' and '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to the video benchmark only "
-                         "(give --video FILE)")
-    from candidefit.evaluation.bench import run_benchmark, run_eos_benchmark
-    from candidefit.fit.options import get_method
-    from candidefit.model.lookup import load_model
-    from candidefit.util.paths import shared_dir
-
-    methods = [get_method(m_).name for m_ in method] if method else None
-    m = load_model(model)
-    shared = shared_dir()
-    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=shared / "eos-sfm")
-    if eos_bench:
-        out["eos"] = run_eos_benchmark(m, shared / "eos-sfm", shared / "images")
-    if json_out:
-        _print_json(out)
-        return
-    if out["eos_ms_median"] is None:
-        warning_line("eos-py is not installed (or its model files are missing): no eos times")
-    _print_bench(out)
-
-
-def _print_bench(out: dict) -> None:
-    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
-    from rich.console import Console
-    from rich.table import Table
-
-    load = out.get("load_average")
-    notes = []
-    t = Table(title=f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
-                    + (f" (load {load[0]:.1f})" if load else ""))
-    t.add_column("method", no_wrap=True)
-    for col in ("CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"):
-        t.add_column(col, justify="right")
-    rows = list(out["methods"].items())
-    if out.get("proposed_fixed_contour"):
-        rows.append(("DLT-S-lambda fixed", out["proposed_fixed_contour"]))
-        notes.append("DLT-S-lambda fixed: contour='fixed'")
-    for name, d in rows:
-        t.add_row(name, f"{d['cpu_ms_median']:.2f}", f"{d['cpu_ms_p90']:.2f}", f"{d['wall_ms_median']:.2f}",
-                  f"{d['wall_ms_p90']:.2f}", f"{d['mse_px2_mean']:.2f}", f"{d['e_flip_mean']:.2f}")
-    if out["eos_ms_median"] is not None:
-        notes += _eos_rows(t, out)
-    t.caption = "; ".join(notes) or None
-    Console().print(t)
-    _print_bench_lines(out)
-
-
-def _eos_rows(t, out: dict) -> list[str]:
-    """Add eos's rows (with and without its contour) to ``bench``'s table; return their notes."""
-    for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
-        t.add_row(label, *(f"{out[f'{key}{part}']:.2f}" for part in
-                           ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", "")
-    notes = ["eos: fit_shape_and_pose with its default contour"]
-    ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
-              f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"
-              if out["eos_no_contour_ratio"] else ""]
-    if any(ratios):
-        notes.append("CPU medians: " + ", ".join(r for r in ratios if r))
-    return notes
-
-
-def _print_bench_lines(out: dict) -> None:
-    """The lines of ``bench`` after its table: fit_many's rates, the head pose's time, eos's."""
-    if out["fit_many_faces_per_s"]:
-        rates = ", ".join(
-            f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
-            f"{out['fit_many_cpu_ms_per_face'][k]:.2f} ms CPU a face)" for k, v in out["fit_many_faces_per_s"].items())
-        typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
-                   f"workers started and warmed up before): {rates}")
-    if out.get("pose_ms_median") is not None:
-        typer.echo(f"head pose (camera_step.head_pose, CPU median): {out['pose_ms_median']:.3f} ms alone, "
-                   f"{out['fit_and_pose_ms_median']:.2f} ms with DLT-S-lambda's fit")
-    if out["eos_ms_median"] is not None:
-        typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
-                   f"{out['eos_ms_median']:.2f} ms with its default contour, "
-                   f"{out['eos_no_contour_ms_median']:.2f} ms without it")
-    if out.get("eos"):
-        e = out["eos"]
-        typer.echo(f"on the {e['faces']} annotated photos (68 points, CPU median): eos fit_shape_and_pose "
-                   f"{e['eos_ms_median']:.2f} ms, candidefit DLT-S-lambda {e['candidefit_ms_median']:.2f} ms")
-
-
 def _register_commands() -> None:
+    from candidefit.cli.bench import bench
     from candidefit.cli.evaluate import evaluate
     from candidefit.cli.photo import demo, fit, track
     from candidefit.cli.view import view
@@ -276,7 +146,8 @@ def _register_commands() -> None:
     app.command(cls=HelpCommand)(fit)
     app.command(cls=HelpCommand)(track)
     app.command(cls=HelpCommand)(demo)
-    app.command(cls=HelpCommand)(evaluate)
+    app.add_typer(evaluate, name="evaluate")
+    app.add_typer(bench, name="bench")
     app.command(cls=HelpCommand)(view)
     from candidefit.cli.batch import batch
 
@@ -300,7 +171,6 @@ def model_install(
     candidefit model install --model FILE
     """
     from candidefit.model.lookup import install_model
-    from candidefit.util.paths import shown_path
 
     if file is not None and model is not None and file != model:
         raise InputError("give the .wfm file once: FILE or --model FILE, not two files")
@@ -308,25 +178,22 @@ def model_install(
     if file is None:
         raise InputError("give the .wfm file to install: candidefit model install FILE (or --model FILE)")
     dest = install_model(file)
-    stdout_line(shown_path(f"installed {file} -> {dest}"))
+    stdout_line(f"installed {file} -> {dest}")
 
 
 @model_app.command("path", cls=HelpCommand)
 def model_path(model: Path | None = ModelOpt):
     """Print where the model is found (and every place searched)."""
     from candidefit.model.lookup import find_model, model_search_path
-    from candidefit.util.paths import shown_path
 
     for how, p in model_search_path(model):
-        stdout_line(shown_path(f"{how}: {p}{'  (exists)' if p.is_file() else ''}"))
-    # the file read: the path 'info' and the results show
-    stdout_line(shown_path(f"using: {find_model(model).resolve()}"))
+        stdout_line(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
+    stdout_line(f"using: {find_model(model).resolve()}")  # the file read: the path 'info' and the results show
 
 
 def _one_blas_thread() -> None:
-    """Fits work on matrices of a few hundred entries, where BLAS threads only add overhead
-    (measured: 3x slower with OpenBLAS's default threads on 2 cores); worker processes
-    (``evaluate --jobs``) give the parallelism instead."""
+    """One BLAS thread: fits work on matrices of a few hundred entries (OpenBLAS's threads: 3x
+    slower on 2 cores); worker processes give the parallelism."""
     try:
         from threadpoolctl import threadpool_limits
 
@@ -336,22 +203,9 @@ def _one_blas_thread() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; return its exit status.
-
-    Exit status: 0 success; 1 a batch where some inputs failed (or an unexpected
-    :class:`~candidefit.errors.CandidefitError`); 2 a user error (bad option or file, unknown
-    command, no command) or a batch where nothing succeeded; 130 interrupted (Ctrl-C). Every
-    error is exactly one line on stderr, ``candidefit: error: ...``; no traceback.
-
-    Library warnings (NumPy/SciPy ``RuntimeWarning`` ...) are not shown: the fit records what
-    matters in the result's ``warnings`` (unless Python's own ``-W`` / ``PYTHONWARNINGS``
-    options ask for them).
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        The arguments after the program name (default ``sys.argv[1:]``).
-    """
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); return its exit status: 0
+    success, 1 some inputs failed, 2 a user error or nothing done, 130 interrupted. Library
+    warnings are not shown (unless ``-W`` or ``PYTHONWARNINGS`` ask for them)."""
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # no FFmpeg chatter beside our errors
     with warnings.catch_warnings(), _sigint_noted() as interrupted:
         if not sys.warnoptions:
@@ -368,9 +222,8 @@ def main(argv: list[str] | None = None) -> int:
 
 @contextmanager
 def _sigint_noted() -> Iterator[Callable[[], bool]]:
-    """Ctrl-C raises KeyboardInterrupt as usual, and is also noted: an interrupt can surface as
-    another exception (an interrupted import of a C extension is an ``ImportError``), which is
-    then reported as the interruption it was. Yields ``interrupted()`` -> bool."""
+    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``): an interrupt
+    that surfaces as another exception (an interrupted import) is reported as one."""
     noted: list[int] = []
 
     def on_sigint(signum, frame):
@@ -419,21 +272,14 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
 
 
 def _is_usage_error(exc: Exception) -> bool:
-    """A command-line usage error of Typer's parser.
-
-    Typer >= 0.20 bundles its own Click (``typer._click``; no ``click`` package is installed)
-    whose exceptions derive from ``typer.TyperException``; older Typer uses Click's. Both carry
-    ``exit_code`` and ``format_message()``, which is what is checked (no import of either).
-    """
+    """A usage error of the parser (Typer's bundled Click or Click: both carry ``exit_code`` and
+    ``format_message()``)."""
     return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
 
 
 def _usage_error(exc: Any, argv: list[str] | None) -> int:
-    """One error line for a usage error (exit status 2); the help of a bare group goes to stdout.
-
-    ``candidefit`` (or ``candidefit model``) without a command prints the help on stdout, then
-    one error line ``candidefit: error: missing command`` on stderr, and exits with 2.
-    """
+    """One error line for a usage error, exit status 2 (a group without a command: its help on
+    stdout, then ``candidefit: error: missing command ...``)."""
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or _command_path(sys.argv[1:] if argv is None else argv)
     message = exc.format_message().strip()

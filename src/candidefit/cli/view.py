@@ -1,9 +1,5 @@
-"""The ``view`` command: a self-contained HTML page of a fit result or a track table.
-
-Registered by :mod:`candidefit.cli.app` (``app.command()(view)``). Bad input (a JSON that is not
-a candidefit result, a table with missing columns, a result of another model) is one line
-``candidefit: error: FILE: what is missing`` and exit status 2 (:func:`candidefit.cli.app.main`).
-"""
+"""The ``view`` command: a self-contained HTML page of a fit result or a track table (bad input:
+one line ``candidefit: error: FILE: what is missing``, exit status 2)."""
 
 from __future__ import annotations
 
@@ -11,30 +7,21 @@ from pathlib import Path
 
 import typer
 
-from candidefit.cli.common import ModelOpt, output_folder, stderr_line, warning_line
-from candidefit.errors import InputError
-from candidefit.util.paths import shown_path
+from candidefit.cli.common import ModelOpt, output_folder, stderr_line, stdout_line, warning_line
 
 __all__ = ["view"]
 
 
 def view(
-    source: Path = typer.Argument(..., help="A result NAME.json (candidefit fit -o; or fit --json's output) or a "
-                                  "NAME_track.csv or .parquet (candidefit track; long or short column names; "
-                                  "each frame's mesh over its own video frame, at most 500 frames embedded)."),
-    output: Path | None = typer.Option(None, "--output", "-o",
-                                       help="The HTML file to write (default: SOURCE with the suffix .html; "
-                                       "missing folders are created, as -o of fit and track)."),
-    serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (a free port, printed; "
-                               "Ctrl-C stops)."),
+    source: Path = typer.Argument(..., help="A result NAME.json (fit) or a NAME_track.csv or .parquet (track)."),
+    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file (default: SOURCE with the suffix "
+                                       ".html)."),
+    serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
     face: int = typer.Option(0, "--face", min=0, help="Which face of a photo result (0: the picked face)."),
-    image: int = typer.Option(0, "--image", min=0, help="Which photo of a fit --json output of several photos "
-                              "({\"images\": [...]}; 0: the first)."),
-    background: Path | None = typer.Option(None, "--background",
-                                           help="Photo or video under the mesh (a track: each frame's own "
-                                           "video frame), instead of the one the result or the track's "
-                                           "manifest names."),
+    image: int = typer.Option(0, "--image", min=0, help="Which photo of a fit --json output of several."),
+    background: Path | None = typer.Option(None, "--background", help="Photo or video under the mesh (default: the "
+                                           "result's own)."),
     model: Path | None = ModelOpt,
 ):
     """Write one self-contained HTML viewer of a fit or a track.
@@ -49,23 +36,17 @@ def view(
     from candidefit.view.serve import PageServer
 
     m = load_model(model)
-    try:
-        scene = load_scene(source, m, face=face, background=background, image=image)
-    except InputError as exc:  # the library's 'face' and 'image' are this command's --face and --image
-        raise exc.with_param_name(f"--{exc.param}") if exc.param in ("face", "image") else exc from None
+    scene = load_scene(source, m, face=face, background=background, image=image)
     for note in scene.notes:
         warning_line(f"{source}: {note}")
     out = output if output is not None else source.with_suffix(".html")
     html = render_page(scene, m)
-    try:  # the port is taken before the page is written: a port in use leaves no page behind
-        server = PageServer(html, port) if serve else None
-    except InputError as exc:
-        raise exc.with_param_name("--port") from None
+    server = PageServer(html, port) if serve else None  # before the page is written: a port in use leaves none
     with server or nullcontext():
         with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
             write_file(out, html)
         under = "" if scene.background is None else ", video frame" if scene.background.video_frame else ", photo"
-        typer.echo(shown_path(f"wrote {out} ({len(scene.frames)} frame(s){under})"))  # on stdout, as fit and track
+        stdout_line(f"wrote {out} ({len(scene.frames)} frame(s){under})")  # on stdout, as fit and track
         if server is not None:
             _serve(server, out)
 
