@@ -1,5 +1,5 @@
-"""The fitting side of the cameras (candidefit.fit.camera_step): the start camera, the
-alternation's camera step, the camera checks of a fitted face; one entry per camera kind."""
+"""The fitting side of the cameras (candidefit.fit.camera_step): the start camera and the
+camera checks of a fitted face; one entry per camera kind."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from candidefit.fit import camera_step as step
-from candidefit.fit.camera_step import camera_step, degeneracy, initial_camera
+from candidefit.fit.camera_step import degeneracy, initial_camera
 from candidefit.geometry.cameras import CAMERAS, PinholeCamera, ProjectiveCamera, reprojection_rmse
 from test_cameras import CAMERA_IDS, FRONTAL_RVEC, cameras, exact_points, head_points
 
 
 def test_every_camera_kind_has_its_fitting_side():
-    for table in (step._START, step._STEP, step._DEGENERACY, step._OWN_POSE):
+    for table in (step._START, step._DEGENERACY, step._OWN_POSE):
         assert set(table) == set(CAMERAS.values())
     assert [k for k, own in step._OWN_POSE.items() if own] == [PinholeCamera]
 
@@ -29,28 +29,6 @@ def test_initial_camera_passes_each_kind_only_its_options(cam):
         assert est.focal_range is None  # a known focal length has no range
         free = initial_camera("pinhole", X, x, image_size=(640, 480))
         assert free.estimate_focal and free.focal_range == (64.0, 19200.0)  # focal_bounds: [0.1, 30] x 640
-
-
-@pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)
-def test_camera_step_lowers_reprojection_error(cam):
-    X, x = exact_points(cam, 30)
-    rng = np.random.default_rng(5)
-    # perturb: pose by ~1e-2 rad / units, the rest by 1e-3 relative
-    d = rng.normal(size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0) * 1e-3
-    bad = cam.stepped(d)
-    e0 = reprojection_rmse(bad, X, x)
-    assert e0 > 0.1
-    new = camera_step(bad, X, x)
-    assert type(new) is type(cam)
-    assert reprojection_rmse(new, X, x) < 1e-3 * e0
-    # exact data: nothing to gain, the camera is kept
-    assert reprojection_rmse(camera_step(cam, X, x), X, x) < 1e-6
-
-
-def test_projective_camera_step_keeps_camera_when_dlt_fails():
-    cam = cameras()[-1]
-    X = np.outer(np.linspace(-1, 1, 8), [0.3, 0.5, 0.2]) + [0.1, 0.0, 0.2]  # collinear: no unique DLT
-    assert camera_step(cam, X, cam.project(X)) is cam
 
 
 

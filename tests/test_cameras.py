@@ -896,22 +896,6 @@ class _CountingSolve:
         return lu_solve(H, g, mu)
 
 
-@pytest.mark.parametrize("cam", cameras()[:2], ids=CAMERA_IDS[:2])
-def test_camera_step_rule_is_five_solves(cam):
-    """The alternation's camera step: exactly 5 damped solves (accepted or not), and
-    :func:`candidefit.fit.camera_step.camera_step` is that loop."""
-    from candidefit.fit.camera_step import camera_step
-    from candidefit.geometry.gauss_newton import CAMERA_STEP, refine_camera
-
-    X, x, rng = _noisy(cam, noise=3.0)
-    start = cam.stepped(rng.normal(scale=0.1, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
-    count = _CountingSolve()
-    ours = refine_camera(start, X, x, CAMERA_STEP, solve=count)
-    assert count.calls == 5
-    np.testing.assert_array_equal(ours.params, camera_step(start, X, x).params)
-    assert reprojection_rmse(ours, X, x) < reprojection_rmse(start, X, x)
-
-
 class _Invalid(WeakPerspectiveCamera):
     """A weak-perspective camera every step of which leaves the valid parameters."""
 
@@ -920,12 +904,13 @@ class _Invalid(WeakPerspectiveCamera):
 
 
 def test_invalid_step_ends_or_is_rejected_by_the_rule():
-    from candidefit.geometry.gauss_newton import CAMERA_STEP, StoppingRule, refine_camera
+    from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
     cam = _Invalid(pose_rvec(10, 0, 0), 100.0, [0.0, 0.0])
     X, x, _ = _noisy(cam)
     count = _CountingSolve()
-    assert refine_camera(cam, X, x, CAMERA_STEP, solve=count) is cam and count.calls == 1  # ends at once
+    stops = StoppingRule(max_steps=5, max_tries=5, max_solves=5, rtol=0.0, invalid_stops=True, mu_min=0.0)
+    assert refine_camera(cam, X, x, stops, solve=count) is cam and count.calls == 1  # ends at once
     count = _CountingSolve()
     rule = StoppingRule(max_steps=3, max_tries=8, invalid_stops=False)
     assert refine_camera(cam, X, x, rule, solve=count) is cam

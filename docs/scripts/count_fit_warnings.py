@@ -1,7 +1,7 @@
 """Count the sanity-check warning codes of every fit of the default evaluation.
 
 Runs the fits of ``candidefit evaluate`` (synthetic, 200 faces, with the sweeps) and of
-``candidefit evaluate --data real`` (annotated and dlib-detected photos) through
+``candidefit evaluate real`` (annotated and dlib-detected photos) through
 :func:`candidefit.evaluation.protocol.evaluate_face` with a wrapper that keeps each result's
 ``warning_codes``, and prints the counts per code and method, every warned fit, and the largest
 RMS-error-to-radius ratio per method and group (docs/estimator.md, "Sanity checks").

@@ -1,5 +1,5 @@
 """How often the plausibility warnings (``mesh_folded``, ``extreme_units``, ``outlier_landmark``)
-fire on clean data: the 5,000 MUCT faces (``../shared/muct``, read as ``candidefit evaluate --data
+fire on clean data: the 5,000 MUCT faces (``../shared/muct``, read as ``candidefit evaluate synthetic --data
 muct`` reads them: scheme muct68 without each face's unavailable points, 480 x 640 images) and the
 annotated photos (``../shared/images/*.pts``, scheme ibug68), for each method.
 

@@ -1,6 +1,6 @@
 """Write a 640x480 test clip of one face moving: ``../shared/images/obama.jpg`` cropped around the
 face, then shifted, scaled and turned in the image plane a little more every frame (a smooth
-loop), for ``candidefit bench --video`` and ``track --detector mediapipe`` (no video ships in
+loop), for ``candidefit bench video`` and ``track --detector mediapipe`` (no video ships in
 ../shared).
 
     .venv/bin/python docs/scripts/make_face_clip.py OUT.mp4 [--frames 300] [--fps 30]

@@ -1,4 +1,4 @@
-"""``candidefit evaluate --data aflw2000``: head pose against AFLW2000-3D's ground truth.
+"""``candidefit evaluate aflw2000``: head pose against AFLW2000-3D's ground truth.
 
 Every protocol face (:func:`candidefit.evaluation.aflw_data.protocol_faces`) is fitted, per
 landmark set, by every variant and, on the same landmarks in the same run, by eos (its default
@@ -56,7 +56,7 @@ _EXTRAS = {"eos": "pip install 'candidefit[eos]'", "solvepnp": "pip install 'can
 
 @dataclass(frozen=True)
 class AflwConfig:
-    """The options of ``evaluate --data aflw2000``."""
+    """The options of ``evaluate aflw2000``."""
 
     aflw: Path | None = None
     sets: tuple[str, ...] = AFLW_SETS
@@ -424,7 +424,7 @@ def _uncertainty_stats(ok: Sequence[PoseRecord]) -> dict:
 
 
 def summarise_aflw(records: Sequence[PoseRecord], config: AflwConfig, baselines, info: dict) -> dict:
-    """The JSON object of ``evaluate --data aflw2000 --json``."""
+    """The JSON object of ``evaluate aflw2000 --json``."""
     sets = {}
     for s in config.sets:
         recs = [r for r in records if r.landmarks == s]

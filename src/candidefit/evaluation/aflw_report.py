@@ -1,4 +1,4 @@
-"""Tables, the Markdown report and the plots of ``candidefit evaluate --data aflw2000``
+"""Tables, the Markdown report and the plots of ``candidefit evaluate aflw2000``
 (through :mod:`candidefit.evaluation.report`'s table, number and plot helpers).
 
 :func:`write_aflw_report` writes ``report.md``, ``results.json`` (the ``--json`` object),

@@ -1,5 +1,5 @@
 """The photos of a folder through dlib (iBUG 68) and MediaPipe Face Mesh (478 points), as
-``candidefit evaluate --data real --detector mediapipe`` prints it: faces found, time per stage,
+``candidefit evaluate real --detector mediapipe`` prints it: faces found, time per stage,
 the landmark error against the ``.pts`` annotation at the iBUG-equivalent points
 (:func:`~candidefit.fit.schemes.shared_vertex_points`), and the DLT-S-lambda fit's RMSE and ``e_flip``.
 """

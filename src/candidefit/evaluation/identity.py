@@ -1,5 +1,5 @@
 """A shared identity across images (issue 23): synthetic people with a known shape, and the MUCT
-identity transfer (``identity_transfer`` of ``candidefit evaluate --data muct``).
+identity transfer (``identity_transfer`` of ``candidefit evaluate muct``).
 
 :func:`identity_transfer`: for each MUCT subject and session (the five cameras of one shot, not
 mirrored), each camera in turn is held out; the shape is fitted jointly from the other four

@@ -1,4 +1,4 @@
-"""The summary of ``candidefit evaluate --data muct`` (:func:`summarise_muct`): the paper's
+"""The summary of ``candidefit evaluate muct`` (:func:`summarise_muct`): the paper's
 protocol beside the paper, every face, every camera, distributions, consistency and the targets.
 """
 
@@ -196,7 +196,7 @@ def _targets(summary: dict, records) -> dict:
 
 
 def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
-    """The JSON object of ``candidefit evaluate --data muct`` from the ``records`` (with pose and
+    """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and
     parameters) and ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces,
     ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
     ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...

@@ -43,7 +43,7 @@ __all__ = [
 MUCT_IMAGE_SIZE: tuple[int, int] = (480, 640)
 #: The cameras: ``a`` frontal at eye level, ``b``-``e`` the other view points.
 MUCT_CAMERAS = ("a", "b", "c", "d", "e")
-#: The face subsets of ``candidefit evaluate --data muct --subset``.
+#: The face subsets of ``candidefit evaluate muct --subset``.
 MUCT_SUBSETS = ("all", "frontal")
 #: Number of frontal faces in the paper's experiment.
 PAPER_PROTOCOL_FACES = 104

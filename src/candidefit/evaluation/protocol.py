@@ -703,7 +703,7 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
 
 
 def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
-    """The JSON object of ``candidefit evaluate --json`` (docs/evaluation.md): ``variants``, ``sweeps``
+    """The JSON object of ``candidefit evaluate synthetic --json`` (docs/evaluation.md): ``variants``, ``sweeps``
     and ``comparison`` over all faces, on real data also per group in ``groups``."""
     synthetic = config.data == "synthetic"
     block = _block(records, config)

@@ -432,7 +432,7 @@ def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
 
 
 # ------------------------------------------------------------------------------------------
-# MUCT (candidefit evaluate --data muct)
+# MUCT (candidefit evaluate muct)
 # ------------------------------------------------------------------------------------------
 
 def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:

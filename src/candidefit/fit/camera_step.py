@@ -15,19 +15,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from candidefit.errors import CandidefitError, InputError
+from candidefit.errors import CandidefitError
 from candidefit.fit.checks import FitWarning, focal_bounds, numeric_warnings, pose_checks
 from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
 from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, WeakPerspectiveCamera, camera_class
-from candidefit.geometry.cameras.base import _points, _readonly, _unchecked
-from candidefit.geometry.estimation import estimate_projective_dlt
-from candidefit.geometry.gauss_newton import CAMERA_STEP, refine_camera
+from candidefit.geometry.cameras.base import _points
 from candidefit.geometry.head_pose import head_pose as scaled_orthographic_pose
 
 if TYPE_CHECKING:
     from candidefit.fit.result import FitResult
 
-__all__ = ["FitPose", "initial_camera", "camera_step", "degeneracy", "with_head_pose", "head_pose"]
+__all__ = ["FitPose", "initial_camera", "degeneracy", "with_head_pose", "head_pose"]
 
 
 def _row(table: dict[type, Any], camera: Any) -> Any:
@@ -56,33 +54,6 @@ def initial_camera(kind: str, X: np.ndarray, f: np.ndarray, focal_length: float 
     options = _row(_START, cls)(image_size=image_size, focal_length=focal_length,
                                 principal_point=principal_point, f=f)
     return cls.estimate(X, f, **options)
-
-
-# --- the camera step -------------------------------------------------------------------------
-
-def _dlt_step(camera: ProjectiveCamera, X: np.ndarray, x: np.ndarray) -> ProjectiveCamera:
-    """The normalised DLT on the current model points, unchecked (this camera when it fails)."""
-    try:
-        P = estimate_projective_dlt(X, x, validate=False)
-    except InputError:
-        return camera
-    return _unchecked(type(camera), P=_readonly(P))
-
-
-_STEP: dict[type, Callable[[Any, np.ndarray, np.ndarray], Any]] = {
-    WeakPerspectiveCamera: lambda cam, X, x: refine_camera(cam, X, x, CAMERA_STEP),
-    PinholeCamera: lambda cam, X, x: refine_camera(cam, X, x, CAMERA_STEP),
-    ProjectiveCamera: _dlt_step,
-}
-
-
-def camera_step(camera: Camera, X: np.ndarray, x: np.ndarray) -> Camera:
-    """The camera step of the paper's alternation: the camera minimising the landmark term of
-    Eq. 10 for fixed model points X (N, 3) seen at x (N, 2): the normalised DLT (projective), or
-    up to 5 damped Gauss–Newton steps from ``camera`` within its bounds
-    (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CAMERA_STEP``); ``camera``
-    itself when nothing better was found."""
-    return _row(_STEP, camera)(camera, X, x)
 
 
 # --- degeneracy ------------------------------------------------------------------------------

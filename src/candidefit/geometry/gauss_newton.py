@@ -3,7 +3,7 @@
 :func:`damped_step` is one step (the damping ``μ`` grown tenfold until a trial lowers the cost;
 the fit's solver takes it for its block Gauss–Seidel steps); :func:`refine_camera` repeats it to
 refine a camera for fixed model points, its callers differing only in the :class:`StoppingRule`
-and the linear solve: the alternation's camera step (:data:`CAMERA_STEP`), the A/A6 camera
+and the linear solve: the A/A6 camera
 (:func:`candidefit.fit.procedures.best_weak_perspective`) and ``estimate_weak_perspective(refine=True)``
 (:data:`CONVERGED`).
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 
-__all__ = ["StoppingRule", "CAMERA_STEP", "CONVERGED", "damped_step", "lu_solve", "refine_camera"]
+__all__ = ["StoppingRule", "CONVERGED", "damped_step", "lu_solve", "refine_camera"]
 
 _T = TypeVar("_T")
 _C = TypeVar("_C")
@@ -40,10 +40,6 @@ class StoppingRule:
     mu0: float = 1e-3
     mu_min: float = 1e-9
 
-
-#: The camera step of the alternation (weak perspective, pinhole): up to 5 damped solves from
-#: the current camera, a step leaving the valid parameters ends it.
-CAMERA_STEP = StoppingRule(max_steps=5, max_tries=5, max_solves=5, rtol=0.0, invalid_stops=True, mu_min=0.0)
 
 #: To convergence: until a step lowers the cost by at most 1e-15 (relative), or 10 tenfold
 #: dampings of a step find no decrease (rounding level).

@@ -134,7 +134,7 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
 _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb))"
 
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
-#: also holds outputs skips them as inputs (``evaluate --data real --images DIR``).
+#: also holds outputs skips them as inputs (``evaluate real --images DIR``).
 OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
 
 
