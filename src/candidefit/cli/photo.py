@@ -261,11 +261,10 @@ class _PhotoJob(_Tally):
 
         names = output_names([Path(p).stem for p in sources])
         notes = [{"notes": [note]} if note is not None and self.out_dir is not None else {} for _, note in names]
-        for source, n in zip(sources, notes, strict=True):
-            if n:
-                warning_line(f"{source}: {n['notes'][0]}")
 
         def done(k: int, res):
+            if notes[k]:  # said when that input is fitted, not all up front
+                warning_line(f"{sources[k]}: {notes[k]['notes'][0]}")
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low}{_NO_FACE_HINTS.get(self.detector_name, '')}", inputs[k])
