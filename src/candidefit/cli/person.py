@@ -7,7 +7,7 @@ import math
 import warnings
 from pathlib import Path
 
-from candidefit.cli.common import printable, warning_line
+from candidefit.cli.common import printable, stdout_line, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["check_same_person", "shared_shape", "parse_identity"]
@@ -114,3 +114,14 @@ def _shape_file(path: Path, model):
         raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)",
                          path)
     return values
+
+
+def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:
+    """``fit --same-person``: the shared shape of ``photos`` into ``job``'s JSON and held in
+    ``fit_kw`` for every photo's own fit (:func:`shared_shape`)."""
+    from candidefit.photo.pipeline import FrameStart
+
+    job.extra["same_person"] = person = shared_shape(photos, job.detector, {**fit_kw, "model": model})
+    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else person["shape"])
+    if person is not None and text:
+        stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")

@@ -48,6 +48,7 @@ from candidefit.cli.options import (
     max_pixels_limit,
     shared_options,
 )
+from candidefit.cli.person import check_same_person, hold_shared_shape, parse_identity
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.util.paths import stored_path
 
@@ -163,8 +164,6 @@ def fit(
     _check_mesh_frame(mesh_frame)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
-        from candidefit.cli.person import check_same_person
-
         check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input
     options = fitting.options()
@@ -178,13 +177,7 @@ def fit(
     fit_kw: dict = dict(landmarks=landmarks, scheme=scheme, options=options, image_size=image_size,
                         search=FaceSearch(all_faces, detection.min_score, max_pixels_limit(max_pixels)))
     if same_person:
-        from candidefit.cli.person import shared_shape
-        from candidefit.photo.pipeline import FrameStart
-
-        job.extra["same_person"] = person = shared_shape(images, job.detector, {**fit_kw, "model": m})
-        fit_kw["start"] = FrameStart(fixed_shape=None if person is None else person["shape"])
-        if person is not None and not json_out:
-            stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
+        hold_shared_shape(job, images, fit_kw, m, text=not json_out)
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     job.run(inputs, [p if p is not None else landmarks for p in inputs], **fit_kw)
     job.finish(json_out, "images")
@@ -348,8 +341,6 @@ def track(
     _check_track_options(columns, smooth, settle_frames)
     options = fitting.options()
     m = load_model(model)
-    from candidefit.cli.person import parse_identity
-
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
     job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
