@@ -4,13 +4,13 @@ and the head pose on the same faces (docs/batch.md, "Where the time goes").
 In this process (one core, no Dask): every unit of the plan run by ``batch.work.run_unit`` under
 ``cProfile``, its CPU split into the stages (the cumulative time of the functions named in
 :data:`STAGES`); then the same faces through ``Fitter.fit_many`` (one Fitter per set of available
-points, in this process) and ``FitResult.pose_dict`` once per result, each timed on its own
+points, in this process) and ``FitResult.pose.to_dict`` once per result, each timed on its own
 (``time.process_time``, no profiler). Then, with ``--end-to-end N``, the two as programs run
 them on 2 cores, alternating, N times each: ``candidefit batch FILE -o TMP --workers 2`` and a
 new Python process that does what a program using the library would: import candidefit, read
 the table, one warm-up fit, then 2 forked processes, each fitting half of the faces with
 ``Fitter.fit_many`` (one Fitter per set of available points; ``start_workers`` would start a pool
-per Fitter) and ``pose_dict`` per face. CPU: user + sys of the whole process tree
+per Fitter) and ``pose.to_dict()`` per face. CPU: user + sys of the whole process tree
 (``RUSAGE_CHILDREN``); wall from start to exit (the cluster's start-up included).
 
     python docs/scripts/batch_stages.py [FILE] [--faces N] [--end-to-end N] [--chunk-size N]
@@ -31,13 +31,13 @@ from pathlib import Path
 
 #: The head pose's own stage: the pose itself is estimated inside the fit (``Fitter`` makes each
 #: result with it, :meth:`FitResult.with_head_pose`), in both; what is left is its dict
-#: (:meth:`FitResult.pose_dict`: the camera's pose, the head-frame angles, a copy).
-POSE = "pose_dict (the pose itself is in fit)"
+#: (``FitResult.pose.to_dict()``: the camera's pose, the head-frame angles, a copy).
+POSE = "pose.to_dict (the pose itself is in fit)"
 #: The stages of a unit, each the cumulative time of these functions (file suffix, function name).
 STAGES = {
     "Fitter setup (first use of a sub-scheme)": [("fit/fitter.py", "__init__")],
     "fit (and the head pose)": [("fit/fitter.py", "fit")],
-    POSE: [("fit/result.py", "pose_dict")],
+    POSE: [("fit/camera_step.py", "to_dict")],
     "rows (dicts, warnings, parameters)": [("batch/units.py", "face_row"), ("batch/units.py", "face_rows")],
     "Arrow table + Parquet bytes": [("batch/work.py", "_parquet_bytes")],
 }
@@ -112,7 +112,7 @@ def _groups(units):
 
 
 def fit_many_stages(model, units) -> dict:
-    """The CPU of fit_many (one Fitter per set of available points) and of pose_dict per result."""
+    """The CPU of fit_many (one Fitter per set of available points) and of pose.to_dict() per result."""
     import numpy as np
 
     from candidefit.fit.fitter import Fitters
@@ -133,7 +133,7 @@ def fit_many_stages(model, units) -> dict:
     t_fit = time.process_time() - t
     t = time.process_time()
     for r in results:
-        r.pose_dict()
+        r.pose.to_dict() if r.pose is not None else None
     t_pose = time.process_time() - t
     return {"faces": n, "sub_schemes": len(groups),
             "stages_ms_per_face": {"Fitter setup": 1000 * t_setup / n,
@@ -159,7 +159,7 @@ def batch_end_to_end(path: str, workers: int, chunk_size: int) -> dict:
 def fit_many_end_to_end(path: str, workers: int, faces: int | None, chunk_size: int) -> dict:
     """This script's ``--fit-many-run`` in a new process: the same work as a program that uses
     the library would do (import, read the table, one Fitter per set of available points,
-    ``fit_many`` and ``pose_dict`` per face) on ``workers`` processes forked after one warm-up fit."""
+    ``fit_many`` and ``pose.to_dict()`` per face) on ``workers`` processes forked after one warm-up fit."""
     cmd = [sys.executable, __file__, path, "--fit-many-run", str(workers), "--chunk-size", str(chunk_size)]
     if faces is not None:
         cmd += ["--faces", str(faces)]
@@ -189,7 +189,7 @@ def fit_many_run(model, units, workers: int) -> None:
             fitters = Fitters(model)
             for k, g in groups.items():
                 for r in fitters.get(scheme.restricted(np.frombuffer(k, bool)), FitOptions()).fit_many(g, jobs=1):
-                    r.pose_dict()
+                    r.pose.to_dict() if r.pose is not None else None
             os._exit(0)
         pids.append(pid)
     for pid in pids:
@@ -221,7 +221,7 @@ def main() -> None:
     print(f"batch (run_unit): {b['cpu_ms_per_face']:.2f}")
     for k, v in b["stages_ms_per_face"].items():
         print(f"  {k:42s} {v:6.2f}")
-    print(f"fit_many + pose_dict: {f['cpu_ms_per_face']:.2f}")
+    print(f"fit_many + pose.to_dict(): {f['cpu_ms_per_face']:.2f}")
     for k, v in f["stages_ms_per_face"].items():
         print(f"  {k:42s} {v:6.2f}")
     print(f"ratio batch / fit_many (CPU, one core): {b['cpu_ms_per_face'] / f['cpu_ms_per_face']:.2f}")

@@ -56,7 +56,7 @@ def main() -> None:
         for method in args.methods:
             r = fitters.fit_landmarks(lm, scheme, method=method, image_size=size)
             n[data, method] += 1
-            codes = set(r.warning_codes) & set(CODES)
+            codes = set([w.code for w in r.warnings]) & set(CODES)
             counts[data, method].update(codes)
             counts[data, method]["any"] += bool(codes)
             e = extremes[data, method]

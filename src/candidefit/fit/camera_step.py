@@ -1,10 +1,10 @@
-"""The fitting side of the cameras: the start camera of a fit, the alternation's camera step, the
-camera checks of a fitted face and the head pose of a result.
+"""The fitting side of the cameras: the start camera of a fit, the camera checks of a fitted
+face and the head pose of a result.
 
 What a camera kind does here is looked up by its class in the small tables below (a new camera
-adds a row to each): :data:`_START` (its options for ``estimate``), :data:`_STEP` (the camera
-step), :data:`_DEGENERACY` (why it is implausible for a face) and :data:`_OWN_POSE` (whether it
-is its own head pose: only a calibrated pinhole camera is).
+adds a row to each): :data:`_START` (its options for ``estimate``), :data:`_DEGENERACY` (why it
+is implausible for a face) and :data:`_OWN_POSE` (whether it is its own head pose: only a
+calibrated pinhole camera is).
 """
 
 from __future__ import annotations
