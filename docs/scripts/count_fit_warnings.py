@@ -43,7 +43,7 @@ def run_face(task):
     def fit(*args, **kwargs):
         r = fit_landmarks(*args, **kwargs)
         out.append((kwargs.get("method"), kind, index, [w.code for w in r.warnings], [str(w) for w in r.warnings],
-                    r.reprojection_rmse_px / rms_radius(r.mesh.landmarks)))
+                    r.diagnostics.reprojection_rmse_px / rms_radius(r.mesh.landmarks)))
         return r
 
     with threadpool_limits(1):

@@ -60,7 +60,7 @@ def main() -> None:
             counts[data, method].update(codes)
             counts[data, method]["any"] += bool(codes)
             e = extremes[data, method]
-            e[:] = np.maximum(e, [np.abs(r.shape).max(), np.abs(r.animation).max()])
+            e[:] = np.maximum(e, [np.abs(r.parameters.s).max(), np.abs(r.parameters.a).max()])
             if method == args.show and codes:
                 print(f"{data} {name} {method}:", "; ".join(w for w in r.warnings if w.code in CODES))
     print(f"{sum(n.values())} fits in {time.perf_counter() - t0:.0f} s")

@@ -57,7 +57,7 @@ def write(path: str) -> None:
             numbers = [d.mse_px2, d.e_flipw, d.prior, *d.cost_history]
             rows.append({"iterations": d.iterations, "e_flip": d.e_flip, "converged": d.converged,
                          "codes": tuple(w.code for w in r.warnings), "warnings": tuple(str(w) for w in r.warnings),
-                         "numbers": np.concatenate([r.shape, r.animation, _numbers(r.camera.to_dict(), []), numbers])})
+                         "numbers": np.concatenate([r.parameters.s, r.parameters.a, _numbers(r.camera.to_dict(), []), numbers])})
         digest[(method, tuple(sorted(options.items())))] = rows
     with open(path, "wb") as fh:
         pickle.dump(digest, fh)
