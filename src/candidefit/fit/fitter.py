@@ -23,6 +23,7 @@ from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
+from candidefit.fit.uncertainty import standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -445,7 +446,8 @@ class Fitter:
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
-        return _outcome(problem, state, measured, numeric, t_start, posed.rho)
+            se = standard_errors(problem, state, self.model.shape_unit_ids + self.model.animation_unit_ids)
+        return _outcome(problem, state, measured, numeric, t_start, posed.rho)._replace(standard_errors=se)
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""
@@ -546,6 +548,7 @@ class _Outcome(NamedTuple):
     lambda_used: float
     image_size: tuple[int, int] | None
     time_s: float
+    standard_errors: np.ndarray | None = None
 
 
 def _measures(pb: Problem, state: FitState) -> tuple:
@@ -633,7 +636,8 @@ class _Prepared:
             The feature points used (``landmarks[point_indices]``).
         """
         ks, p, mse = self.setup.n_shape, out.p, out.mse
-        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields)
+        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields, se=out.standard_errors,
+                                   undetermined=self.undetermined(out.standard_errors))
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
@@ -649,6 +653,18 @@ class _Prepared:
                            diagnostics=diagnostics, mesh=mesh, warnings=out.warnings, image_size=image_size,
                            focal_length=self.focal_length, options=self.options)
         return with_head_pose(result)
+
+    @functools.cached_property
+    def ranges(self) -> np.ndarray:
+        """The units' typical ranges (:func:`candidefit.fit.uncertainty.typical_ranges`)."""
+        return typical_ranges(self.model)
+
+    def undetermined(self, se: np.ndarray | None) -> tuple[str, ...]:
+        """The short ids of the units not determined for this face (:func:`candidefit.fit.uncertainty.undetermined`)."""
+        if se is None:
+            return ()
+        ids = self.parameter_fields["shape_ids"] + self.parameter_fields["animation_ids"]
+        return tuple(ids[i] for i in undetermined(se, self.ranges))
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:
         """The head pose's points (``FitMesh.rigid_points``): the fitted face without expression,

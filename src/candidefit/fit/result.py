@@ -48,7 +48,9 @@ class FitParameters:
     Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["FAP 3"]``, case and
     white space ignored). ``estimated_*`` and ``non_estimable_*`` are unit indices (estimated; no
     feature-point vertex depends on them), ``*_subsets`` the subsets ``U_k`` used,
-    ``model_fingerprint`` the fitted model's (None when not known).
+    ``model_fingerprint`` the fitted model's (None when not known); ``se`` the standard error of
+    every unit ``[s, a]`` (NaN: not estimated; None: not known; :mod:`candidefit.fit.uncertainty`),
+    ``undetermined`` the short ids of the units whose standard error exceeds their typical range.
     """
 
     s: np.ndarray
@@ -64,6 +66,8 @@ class FitParameters:
     shape_subsets: tuple[tuple[int, ...], ...] = ()
     animation_subsets: tuple[tuple[int, ...], ...] = ()
     model_fingerprint: str | None = None
+    se: np.ndarray | None = field(default=None, repr=False)
+    undetermined: tuple[str, ...] = ()
 
     @classmethod
     def for_model(cls, model: CandideModel, s: Any, a: Any, **indices: Any) -> FitParameters:
@@ -99,6 +103,13 @@ class FitParameters:
         except KeyError:
             return False
         return True
+
+    @property
+    def standard_errors(self) -> dict[str, float]:
+        """The standard error of every unit by short id (NaN: not estimated; empty: not known)."""
+        if self.se is None:
+            return {}
+        return {k: float(v) for k, v in zip(self.shape_ids + self.animation_ids, self.se, strict=True)}
 
     def shape_dict(self) -> dict[str, float]:
         """Shape parameters by unit name."""
@@ -283,6 +294,10 @@ class FitResult:
             "model_fingerprint": p.model_fingerprint, "method": self.method, "camera": self.camera.to_dict(),
             "pose": None if self.pose is None else self.pose.to_dict(),
             "shape": p.shape_dict(), "animation": p.animation_dict(),
+            "standard_errors": None if p.se is None else {
+                "shape": dict(zip(p.shape_names, p.se[:len(p.s)], strict=True)),
+                "animation": dict(zip(p.animation_names, p.se[len(p.s):], strict=True))},
+            "undetermined": list(p.undetermined),
             "estimable": {"shape": names(p.shape_names, p.estimated_shape),
                           "animation": names(p.animation_names, p.estimated_animation),
                           "non_estimable_shape": names(p.shape_names, p.non_estimable_shape),
@@ -380,7 +395,10 @@ def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
         raise InputError(f"the result's model_fingerprint {str(fp)[:12]}... is not the model's "
                          f"({model.fingerprint[:12]}...): pass the model it was fitted with", param="model")
     idx_s, idx_a = model.shape_unit_index, model.animation_unit_index
-    est, sub = d["estimable"], d["subsets"]
+    est, sub, se = d["estimable"], d["subsets"], d.get("standard_errors")
+    if se is not None:
+        se = np.concatenate([_by_name(se["shape"], model.shape_unit_names, "standard_errors shape"),
+                             _by_name(se["animation"], model.animation_unit_names, "standard_errors animation")])
     return FitParameters.for_model(
         model, _by_name(d["shape"], model.shape_unit_names, "shape"),
         _by_name(d["animation"], model.animation_unit_names, "animation"),
@@ -389,7 +407,8 @@ def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
         non_estimable_shape=tuple(idx_s(n) for n in est["non_estimable_shape"]),
         non_estimable_animation=tuple(idx_a(n) for n in est["non_estimable_animation"]),
         shape_subsets=tuple(tuple(idx_s(n) for n in U) for U in sub["shape"]),
-        animation_subsets=tuple(tuple(idx_a(n) for n in U) for U in sub["animation"]))
+        animation_subsets=tuple(tuple(idx_a(n) for n in U) for U in sub["animation"]),
+        se=se, undetermined=tuple(str(u) for u in d.get("undetermined", ())))
 
 
 def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:

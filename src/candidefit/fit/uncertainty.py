@@ -1,0 +1,137 @@
+"""Standard errors of the fitted units from the Gauss–Newton covariance of Eq. 10 at the solution.
+
+``v_j = σ̂²·(H⁻¹)_jj`` with ``H = JᵀJ + λ_t·J_gᵀJ_g (+ ridge)`` the joint normal equations of the
+camera and every estimated unit at the final state (the alternation estimates the subsets in
+turn, but its fixed point is a stationary point of the joint cost) and ``σ̂² = ‖r‖² / (2n −
+tr(H⁻¹JᵀJ))`` the landmarks' noise; the standard error is ``√(a_j·v_j + b_j²)``, ``(a_j, b_j)``
+calibrated per unit on synthetic faces for the scheme and method (:data:`SE_CALIBRATION`; the
+prior's bias does not shrink with the noise: docs/research/uncertainty.md), ``(1, 0)`` where
+none is. A unit whose standard error exceeds its typical range (:func:`typical_ranges`) is not
+determined by these landmarks for this face.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from candidefit.fit.kernels import PriorArrays, normal_equations
+from candidefit.fit.se_calibration import SE_CALIBRATION
+from candidefit.model.candide import CandideModel
+
+if TYPE_CHECKING:
+    from candidefit.fit.procedures import FitState, Problem
+
+__all__ = ["SE_CALIBRATION", "calibration", "standard_errors", "raw_variances", "typical_ranges", "undetermined"]
+
+
+def calibration(scheme: str, method: str, ids: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(a, b)`` per unit (short ids ``ids``) of :data:`SE_CALIBRATION` for the scheme and method
+    (``(1, 0)`` where none is).
+
+    >>> a, b = calibration("no-such-scheme", "DLT-S-lambda", ("AUV0",))
+    >>> a.tolist(), b.tolist()
+    ([1.0], [0.0])
+    """
+    table = SE_CALIBRATION.get(f"{scheme}/{method}", {})
+    ab = np.array([table.get(i, (1.0, 0.0)) for i in ids], dtype=float).reshape(len(ids), 2)
+    return ab[:, 0], ab[:, 1]
+
+
+def standard_errors(pb: Problem, state: FitState, ids: tuple[str, ...]) -> np.ndarray:
+    """The standard error of every parameter ``[s, a]`` (short ids ``ids``) at the procedure's
+    final state, calibrated (NaN for the units not estimated, or when the normal equations are
+    singular or not finite)."""
+    v = raw_variances(pb, state)
+    a, b = calibration(pb.setup.scheme.name, pb.setup.method.name, ids)
+    return np.sqrt(a * v + b * b)
+
+
+def raw_variances(pb: Problem, state: FitState) -> np.ndarray:
+    """``σ̂²·(H⁻¹)_jj`` of every parameter ``[s, a]`` at the procedure's final state (NaN as in
+    :func:`standard_errors`)."""
+    setup, free = pb.setup, pb.setup.free
+    var = np.full(setup.basis.shape[2], math.nan)
+    if free.size == 0 or not np.isfinite(state.p).all():
+        return var
+    X, B = state.correspondences.points_and_basis(setup, state.p)
+    x, Jx, Jc = state.camera.linearize(X)
+    nc, n = Jc.shape[2], len(X)
+    J = np.concatenate([Jc, np.einsum("nij,njk->nik", Jx, B[:, :, free])], axis=2).reshape(2 * n, -1)
+    r = (x - pb.f).ravel()
+    H_data = J.T @ J
+    H = H_data + _prior_hessian(pb, state, nc)
+    if pb.lambda_s:
+        H[nc:, nc:] += np.diag(pb.lambda_s * setup.shape_ridge_weights)
+    H_inv = _inverse(H)
+    if H_inv is None:
+        return var
+    dof = 2 * n - float(np.sum(H_inv * H_data))  # tr(H⁻¹·JᵀJ), H symmetric
+    if not (dof > 0.5 and np.isfinite(H_inv).all()):
+        return var
+    var[free] = np.maximum(np.diag(H_inv)[nc:], 0.0) * (float(r @ r) / dof)
+    return var
+
+
+def _inverse(H: np.ndarray) -> np.ndarray | None:
+    """``H⁻¹`` of a symmetric positive semi-definite ``H`` by Cholesky, Jacobi-scaled and floored at
+    ``1e-12`` of the unit diagonal (a direction the data and the prior leave free gets a variance of
+    ~1e12 times its scale, so its units come out undetermined); None if not finite."""
+    d = np.sqrt(np.diag(H))
+    if not (np.isfinite(H).all() and (d > 0).all()):
+        return None
+    Hn = H / np.outer(d, d) + 1e-12 * np.eye(len(d))
+    try:
+        L_inv = np.linalg.inv(np.linalg.cholesky(Hn))
+    except np.linalg.LinAlgError:
+        return None
+    return (L_inv.T @ L_inv) / np.outer(d, d)
+
+
+def _prior_hessian(pb: Problem, state: FitState, nc: int) -> np.ndarray:
+    """``λ·J_gᵀJ_g`` of the prior's residuals at the state (the solver's kernel with no landmark
+    rows), zeros without a prior."""
+    N = nc + pb.setup.free.size
+    lam = state.lambda_used if pb.setup.method.prior else 0.0
+    if not lam:
+        return np.zeros((N, N))
+    setup, term = pb.setup, pb.term
+    pc = setup.prior_columns
+    prior = PriorArrays(pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, *term.weights)
+    e1, e2 = setup.prior.edges(state.p)
+    none = np.zeros((0, 2)), np.zeros((0, 2, 3)), np.zeros((0, 2, nc))
+    pts = np.zeros((0, 3)), np.zeros((0, 3, N - nc)), np.zeros((0, N - nc), dtype=np.int64), np.zeros(0, np.int64)
+    return normal_equations(none, pts, np.zeros((0, 2)), nc, lam, e1, e2, tuple(prior))[0]
+
+
+def typical_ranges(model: CandideModel) -> np.ndarray:
+    """The typical range of every unit ``[s, a]``: the value that moves the unit's vertices by at
+    most 0.1 model units (the synthetic faces' amplitude, ~5% of the head's height; 1 without motion).
+
+    >>> from candidefit.model.lookup import load_model
+    >>> m = load_model()
+    >>> r = typical_ranges(m)
+    >>> r.shape == (m.n_shape_units + m.n_animation_units,), bool((r > 0).all())
+    (True, True)
+    """
+    d = np.concatenate([_max_displacement(model.S), _max_displacement(model.A)])
+    return np.where(d > 0, 0.1 / np.where(d > 0, d, 1.0), 1.0)
+
+
+def _max_displacement(units: np.ndarray) -> np.ndarray:
+    """The largest vertex displacement of each unit at value 1 (``units`` (3N, K) or (N, 3, K))."""
+    u = np.asarray(units, dtype=float)
+    u = u.reshape(-1, 3, u.shape[-1])
+    return np.sqrt((u * u).sum(axis=1)).max(axis=0) if u.size else np.zeros(u.shape[-1])
+
+
+def undetermined(se: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """The indices of the units whose standard error exceeds their typical range (NaN: not estimated,
+    not listed).
+
+    >>> undetermined(np.array([0.1, 2.0, np.nan]), np.array([1.0, 1.0, 1.0])).tolist()
+    [1]
+    """
+    return np.flatnonzero(np.asarray(se, dtype=float) > np.asarray(ranges, dtype=float))
