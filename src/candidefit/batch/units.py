@@ -59,6 +59,13 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     return face_rows(model, [base], [result], [box], [score], [timing], [error])[0]
 
 
+def se_columns(model) -> list[str]:
+    """The units' standard-error columns (:func:`candidefit.photo.rows.se_columns`)."""
+    from candidefit.photo.rows import se_columns as columns
+
+    return columns(model)
+
+
 def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, scores: list, timings: list,
               errors: list) -> list[dict[str, Any]]:
     """The rows of many faces (each list one entry per row), the parameter columns made at once."""
@@ -80,22 +87,22 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
                    t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")),
                    t_pose_s=math.nan)
         if result is None:
-            row.update(dict.fromkeys(_RESULT_NAN, math.nan), e_flip=None, converged=None, method=None,
-                       warnings=None, **nan_params)
+            row.update(dict.fromkeys(_RESULT_NAN + tuple(se_columns(model)), math.nan), e_flip=None, converged=None,
+                       method=None, warnings=None, **nan_params)
         else:
-            row.update(_result_values(result), **dict(zip(ids, params[j], strict=True)))
+            row.update(_result_values(result, model), **dict(zip(ids, params[j], strict=True)))
             j += 1
         out.append(row)
     return out
 
 
-def _result_values(result) -> dict[str, Any]:
-    """The pose and fit columns of the track table (:func:`candidefit.photo.rows.result_columns`:
+def _result_values(result, model) -> dict[str, Any]:
+    """The pose, fit and standard-error columns of the track table (:func:`candidefit.photo.rows.result_columns`:
     the head pose the fit estimated, read once, timed as ``t_pose_s``) and the batch's own measures."""
     from candidefit.photo.rows import result_columns
 
     t0 = time.perf_counter()
-    values = result_columns(result)  # the pose's dict and angles (computed in the fit)
+    values = result_columns(result, model)  # the pose's dict and angles (computed in the fit)
     return dict(values, t_pose_s=time.perf_counter() - t0, mse_px2=float(result.diagnostics.mse_px2),
                 converged=bool(result.diagnostics.converged), method=result.method,
                 warnings="; ".join(w.code for w in result.warnings) or None)

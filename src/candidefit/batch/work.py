@@ -12,7 +12,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from candidefit.batch.units import FACE_COLUMNS, TAIL_COLUMNS, WorkUnit, error_message, face_row, parameter_columns
+from candidefit.batch.units import (
+    FACE_COLUMNS,
+    TAIL_COLUMNS,
+    WorkUnit,
+    error_message,
+    face_row,
+    parameter_columns,
+    se_columns,
+)
 from candidefit.fit.options import FitOptions
 from candidefit.io.tablefiles import parquet_bytes
 from candidefit.util.paths import shown_path
@@ -147,7 +155,7 @@ def _state(model) -> WorkerState:
 def columns(model) -> list[str]:
     """The dataset's columns, in order (without the ``input`` partition column)."""
     shape, animation = parameter_columns(model)
-    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS)
+    return list(FACE_COLUMNS) + shape + animation + se_columns(model) + list(TAIL_COLUMNS)
 
 
 def arrow_schema(model):

@@ -12,10 +12,12 @@ determined by these landmarks for this face.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.linalg import lapack
 
 from candidefit.fit.kernels import PriorArrays, normal_equations
 from candidefit.fit.se_calibration import SE_CALIBRATION
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 __all__ = ["SE_CALIBRATION", "calibration", "standard_errors", "raw_variances", "typical_ranges", "undetermined"]
 
 
+@functools.lru_cache(maxsize=64)
 def calibration(scheme: str, method: str, ids: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """``(a, b)`` per unit (short ids ``ids``) of :data:`SE_CALIBRATION` for the scheme and method
     (``(1, 0)`` where none is).
@@ -37,6 +40,7 @@ def calibration(scheme: str, method: str, ids: tuple[str, ...]) -> tuple[np.ndar
     """
     table = SE_CALIBRATION.get(f"{scheme}/{method}", {})
     ab = np.array([table.get(i, (1.0, 0.0)) for i in ids], dtype=float).reshape(len(ids), 2)
+    ab.setflags(write=False)
     return ab[:, 0], ab[:, 1]
 
 
@@ -59,7 +63,7 @@ def raw_variances(pb: Problem, state: FitState) -> np.ndarray:
     X, B = state.correspondences.points_and_basis(setup, state.p)
     x, Jx, Jc = state.camera.linearize(X)
     nc, n = Jc.shape[2], len(X)
-    J = np.concatenate([Jc, np.einsum("nij,njk->nik", Jx, B[:, :, free])], axis=2).reshape(2 * n, -1)
+    J = np.concatenate([Jc, np.matmul(Jx, B[:, :, free])], axis=2).reshape(2 * n, -1)
     r = (x - pb.f).ravel()
     H_data = J.T @ J
     H = H_data + _prior_hessian(pb, state, nc)
@@ -82,12 +86,15 @@ def _inverse(H: np.ndarray) -> np.ndarray | None:
     d = np.sqrt(np.diag(H))
     if not (np.isfinite(H).all() and (d > 0).all()):
         return None
-    Hn = H / np.outer(d, d) + 1e-12 * np.eye(len(d))
-    try:
-        L_inv = np.linalg.inv(np.linalg.cholesky(Hn))
-    except np.linalg.LinAlgError:
+    dd = np.outer(d, d)
+    Hn = H / dd
+    Hn.flat[::len(d) + 1] += 1e-12
+    c, info = lapack.dpotrf(Hn, lower=0, clean=0, overwrite_a=1)
+    if info != 0:
         return None
-    return (L_inv.T @ L_inv) / np.outer(d, d)
+    inv, info = lapack.dpotri(c, lower=0, overwrite_c=1)  # the upper triangle of Hn⁻¹
+    upper = np.triu(inv)
+    return (upper + upper.T - np.diag(np.diag(inv))) / dd
 
 
 def _prior_hessian(pb: Problem, state: FitState, nc: int) -> np.ndarray:

@@ -9,18 +9,30 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from candidefit.io.tables import long_columns
+from candidefit.io.tables import long_columns, shape_unit_short_ids
 from candidefit.model.candide import CandideModel
 
 if TYPE_CHECKING:
     from candidefit.photo.pipeline import FaceFit
 
-__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "table_columns"]
+__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "table_columns", "se_columns"]
 
 
 def table_columns(model: CandideModel) -> list[str]:
-    """Column names of the per-frame table, in order (:func:`candidefit.io.tables.long_columns`)."""
-    return long_columns(model)
+    """Column names of the per-frame table, in order (:func:`candidefit.io.tables.long_columns`,
+    then :func:`se_columns`)."""
+    return long_columns(model) + se_columns(model)
+
+
+def se_columns(model: CandideModel) -> list[str]:
+    """The standard-error columns of the units, ``<short id>_se`` (``SU0_se``, ``AUV11_se``, ...;
+    :attr:`candidefit.fit.result.FitParameters.standard_errors`), in file order.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> se_columns(load_model())[:2], se_columns(load_model())[14]
+    (['SU0_se', 'SU1_se'], 'AUV0_se')
+    """
+    return [f"{i}_se" for i in shape_unit_short_ids(model) + tuple(model.animation_unit_ids)]
 
 
 #: The columns of :func:`result_columns`, in table order.
@@ -28,17 +40,22 @@ RESULT_COLUMNS = ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_o
                   "reprojection_rmse_px")
 
 
-def result_columns(result) -> dict[str, Any]:
+def result_columns(result, model: CandideModel | None = None) -> dict[str, Any]:
     """The head-pose and fit columns of one result (:data:`RESULT_COLUMNS`; degrees about the model's
-    axes, the pose camera's translation; NaN without a head pose).
+    axes, the pose camera's translation; NaN without a head pose), with ``model`` also its units'
+    standard errors (:func:`se_columns`; NaN: not estimated or not known).
     """
+    se = {}
+    if model is not None:
+        values = result.parameters.se if result.parameters.se is not None else [math.nan] * len(se_columns(model))
+        se = {c: float(v) for c, v in zip(se_columns(model), values, strict=True)}
     pose = result.pose.to_dict() if result.pose is not None else {}
     t = [float(v) for v in np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()]
     return {"yaw_deg": _nan_float(pose.get("yaw")), "pitch_deg": _nan_float(pose.get("pitch")),
             "roll_deg": _nan_float(pose.get("roll")), "tx": t[0], "ty": t[1], "tz": t[2],
             "scale_or_focal": _nan_float(pose.get("scale", pose.get("focal_length"))),
             "e_flip": int(result.diagnostics.e_flip), "e_flipw": float(result.diagnostics.e_flipw),
-            "reprojection_rmse_px": float(result.diagnostics.reprojection_rmse_px)}
+            "reprojection_rmse_px": float(result.diagnostics.reprojection_rmse_px), **se}
 
 
 def _nan_float(value) -> float:
@@ -60,7 +77,7 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
         return row
     r = face.result
     row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
-               confidence=np.nan if face.confidence is None else face.confidence, **result_columns(r))
+               confidence=np.nan if face.confidence is None else face.confidence, **result_columns(r, model))
     s = r.parameters.s if shape is None else shape
     a = r.parameters.a if animation is None else animation
     row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s, strict=True)})
