@@ -99,7 +99,8 @@ class WarmStartGuard:
     ``rmse / ρ`` at most ``error_factor`` × the median of the last ``history`` accepted frames
     (+ ``error_slack``), its camera scale within ``scale_factor`` of theirs, and its mesh inside
     the face box widened by ``box_margin`` (docs/tracking.md); :meth:`reset` after a frame without
-    a face.
+    a face. ``anchor`` is the last cold fit: the warm start starts from its actions, not from the
+    previous frame's (chained warm starts drift on a still face: docs/research/uncertainty.md).
     """
 
     def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
@@ -108,11 +109,13 @@ class WarmStartGuard:
         self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
         self._errors: list[float] = []
         self._scales: list[float] = []
+        self.anchor: FitResult | None = None
 
     def reset(self) -> None:
-        """Forget the accepted frames (a new shot, or a frame without a face)."""
+        """Forget the accepted frames and the anchor (a new shot, or a frame without a face)."""
         self._errors.clear()
         self._scales.clear()
+        self.anchor = None
 
     def record(self, face: FaceFit) -> None:
         """Remember an accepted frame's relative error and camera scale."""
@@ -306,7 +309,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       leak: float = WARM_START_LEAK, min_score: float | None = None,
                       box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame: ``(fit, warm, rejected)``, warm-started from ``previous`` (None:
-    cold) unless ``guard`` rejects it (then fitted cold, ``rejected`` its reason).
+    cold; the guard's ``anchor``, the last cold fit, when it has one) unless ``guard`` rejects it
+    (then fitted cold, ``rejected`` its reason; a cold fit becomes the anchor).
 
     ``start``: the fixed shape, the expected face size and the Fitters (its ``initial`` is
     :func:`warm_start_point` of ``previous`` with ``leak``); ``box``: track instead of detecting,
@@ -315,6 +319,8 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     """
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
+    if previous is not None and guard is not None and guard.anchor is not None:
+        previous = guard.anchor
     start = replace(start, initial=warm_start_point(previous, leak) if previous is not None else None,
                     fitters=fitters)
     if box is None:
@@ -323,8 +329,13 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     else:
         fit = _fit_in_box(frame, detector, box, model, options, start)
     if not fit.faces or start.initial is None:
+        if fit.faces and guard is not None:
+            guard.anchor = fit.faces[0].result
         return fit, False, None
     reason = guard.rejection(fit.faces[0]) if guard is not None else None
     if reason is None:
         return fit, True, None
-    return _refit_cold(fit, model, options, start.fixed_shape, fitters), False, reason
+    cold = _refit_cold(fit, model, options, start.fixed_shape, fitters)
+    if guard is not None:
+        guard.anchor = cold.faces[0].result
+    return cold, False, reason
