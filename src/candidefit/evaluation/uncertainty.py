@@ -77,9 +77,9 @@ def coverage(u: UnitErrors, min_determined: float = 0.5) -> dict[str, float]:
 def calibrate(studies: Sequence[UnitErrors], target: float = 0.95) -> dict[str, tuple[float, float]]:
     """The ``(a_j, b_j)`` per unit for which ``√(a·v + b²)`` covers the truth at ``target`` at each
     noise level of ``studies`` on the faces where it is determined (least squares over a grid:
-    ``a`` 1e-5–20, ``b`` 0 or 1e-4–1)."""
-    a_grid = 1e-5 * 1.2 ** np.arange(80)
-    b_grid = np.r_[0.0, np.logspace(-4, 0, 41)]
+    ``a`` 1e-5–40 in steps of 10%, ``b`` 0 or 1e-4–1)."""
+    a_grid = 1e-5 * 1.1 ** np.arange(160)
+    b_grid = np.r_[0.0, np.logspace(-4, 0, 81)]
     out = {}
     for j, uid in enumerate(studies[0].ids):
         if not all(np.isfinite(s.raw[:, j]).all() for s in studies):
