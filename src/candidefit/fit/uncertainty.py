@@ -65,36 +65,38 @@ def raw_variances(pb: Problem, state: FitState) -> np.ndarray:
     nc, n = Jc.shape[2], len(X)
     J = np.concatenate([Jc, np.matmul(Jx, B[:, :, free])], axis=2).reshape(2 * n, -1)
     r = (x - pb.f).ravel()
-    H_data = J.T @ J
-    H = H_data + _prior_hessian(pb, state, nc)
+    H = J.T @ J + _prior_hessian(pb, state, nc)
     if pb.lambda_s:
         H[nc:, nc:] += np.diag(pb.lambda_s * setup.shape_ridge_weights)
-    H_inv = _inverse(H)
-    if H_inv is None:
+    parts = _inverse_parts(H, J)
+    if parts is None:
         return var
-    dof = 2 * n - float(np.sum(H_inv * H_data))  # tr(H⁻¹·JᵀJ), H symmetric
-    if not (dof > 0.5 and np.isfinite(H_inv).all()):
+    diag, trace = parts
+    dof = 2 * n - trace
+    if not (dof > 0.5 and np.isfinite(diag).all()):
         return var
-    var[free] = np.maximum(np.diag(H_inv)[nc:], 0.0) * (float(r @ r) / dof)
+    var[free] = np.maximum(diag[nc:], 0.0) * (float(r @ r) / dof)
     return var
 
 
-def _inverse(H: np.ndarray) -> np.ndarray | None:
-    """``H⁻¹`` of a symmetric positive semi-definite ``H`` by Cholesky, Jacobi-scaled and floored at
-    ``1e-12`` of the unit diagonal (a direction the data and the prior leave free gets a variance of
-    ~1e12 times its scale, so its units come out undetermined); None if not finite."""
+def _inverse_parts(H: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """``diag(H⁻¹)`` and ``tr(H⁻¹·JᵀJ)`` of a symmetric positive semi-definite ``H`` by a
+    Jacobi-scaled Cholesky ``RᵀR`` (``H⁻¹ = D⁻¹R⁻¹R⁻ᵀD⁻¹``), floored at ``1e-12`` of the unit diagonal
+    (a direction the data and the prior leave free gets a variance of ~1e12 times its scale, so its
+    units come out undetermined); None if not finite."""
     d = np.sqrt(np.diag(H))
     if not (np.isfinite(H).all() and (d > 0).all()):
         return None
-    dd = np.outer(d, d)
-    Hn = H / dd
+    Hn = H / np.outer(d, d)
     Hn.flat[::len(d) + 1] += 1e-12
-    c, info = lapack.dpotrf(Hn, lower=0, clean=0, overwrite_a=1)
+    R, info = lapack.dpotrf(Hn, lower=0, clean=1, overwrite_a=1)
     if info != 0:
         return None
-    inv, info = lapack.dpotri(c, lower=0, overwrite_c=1)  # the upper triangle of Hn⁻¹
-    upper = np.triu(inv)
-    return (upper + upper.T - np.diag(np.diag(inv))) / dd
+    R_inv, info = lapack.dtrtri(R, lower=0, overwrite_c=1)
+    if info != 0:
+        return None
+    K = (J / d) @ R_inv
+    return np.einsum("ij,ij->i", R_inv, R_inv) / (d * d), float(np.einsum("ij,ij->", K, K))
 
 
 def _prior_hessian(pb: Problem, state: FitState, nc: int) -> np.ndarray:
