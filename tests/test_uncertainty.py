@@ -91,31 +91,53 @@ def test_se_against_monte_carlo(model):
     assert (se[est] / sd[est]).min() >= 0.9, dict(zip(np.array(ids)[est], (se[est] / sd[est]).round(2), strict=True))
 
 
-@pytest.mark.slow
-def test_still_face_warm_start_stays_within_two_se(model, shared_dir, tmp_path):
-    """A clip of one photo repeated (100 frames), tracked with MediaPipe and the warm start: every
-    determined unit of every frame within ±2 SE of the cold fit of the same frame; before the warm
-    start started from the last cold fit, "eyes closed" drifted to 1.9 (cold 0.09-0.41) and units
-    left ±19 SE (docs/research/uncertainty.md)."""
-    pytest.importorskip("mediapipe")
+def _still_tracks(model, shared_dir, tmp_path, detector: str, photo: str = "einstein.jpg", n: int = 100):
+    """A clip of one photo repeated ``n`` times, tracked warm and cold: ``(warm results, cold
+    results, z)``, z (n, 79) each unit's distance from the same frame's cold fit in the cold fit's
+    standard errors (0 where the cold fit leaves it undetermined)."""
     cv2 = pytest.importorskip("cv2")
     from candidefit.photo.detectors import make_detector
     from candidefit.photo.tracking import TrackOptions, track_video
     from videos import write_video
 
-    img = cv2.imread(str(shared_dir / "images" / "einstein.jpg"))
+    img = cv2.imread(str(shared_dir / "images" / photo))
     img = cv2.resize(img, (640, round(img.shape[0] * 640 / img.shape[1])), interpolation=cv2.INTER_AREA)
-    video = write_video([img] * 100, tmp_path / "still.avi")
+    video = write_video([img] * n, tmp_path / "still.avi")
     faces: dict[bool, list] = {True: [], False: []}
     for warm in (True, False):
-        track_video(video, make_detector("mediapipe", tracking=True), tmp_path / str(warm), model=model,
+        track_video(video, make_detector(detector, tracking=True), tmp_path / str(warm), model=model,
                     track=TrackOptions(write_video=False, warm_start=warm),
                     on_frame=lambda k, face, w=warm: faces[w].append(face.result))
-    assert len(faces[True]) == len(faces[False]) == 100
-    worst = 0.0
+    assert len(faces[True]) == len(faces[False]) == n
+    z = []
     for w, c in zip(faces[True], faces[False], strict=True):
         p, q = w.parameters, c.parameters
         keep = np.isfinite(q.se) & ~np.isin(q.shape_ids + q.animation_ids, q.undetermined)
-        z = np.abs(np.r_[p.s, p.a] - np.r_[q.s, q.a])[keep] / q.se[keep]
-        worst = max(worst, float(z.max()))
-    assert worst <= 2.0, worst
+        z.append(np.where(keep, np.abs(np.r_[p.s, p.a] - np.r_[q.s, q.a]) / np.where(keep, q.se, 1.0), 0.0))
+    return faces[True], faces[False], np.array(z)
+
+
+@pytest.mark.slow
+def test_still_face_warm_start_stays_within_two_se(model, shared_dir, tmp_path):
+    """dlib (the same landmarks on every frame of a still clip): over 100 frames with the warm start
+    every determined unit within ±2 SE of the same frame's cold fit (measured: 1.61 SE on einstein,
+    1.03 obama, 1.98 biden)."""
+    pytest.importorskip("dlib")
+    _, _, z = _still_tracks(model, shared_dir, tmp_path, "dlib")
+    assert z.max() <= 2.0, z.max()
+
+
+@pytest.mark.slow
+def test_still_face_mediapipe_warm_start_does_not_accumulate(model, shared_dir, tmp_path):
+    """MediaPipe on a still clip (its landmarks change on identical frames, up to 8.8 px, so cold fits
+    differ by up to 3.8 SE among themselves): the warm start from the last cold fit keeps every unit
+    within 5 SE of its frame's cold fit and "eyes closed" within the cold fits' range ± 1 SE; the warm
+    start chained from the previous frame (before) drifted 19-52 SE, "eyes closed" up to 1.9 (cold
+    0.09-0.41; docs/research/uncertainty.md)."""
+    pytest.importorskip("mediapipe")
+    warm, cold, z = _still_tracks(model, shared_dir, tmp_path, "mediapipe")
+    assert z.max() <= 5.0, z.max()
+    eyes = np.array([r.parameters["AUV6"] for r in warm])
+    eyes_cold = np.array([r.parameters["AUV6"] for r in cold])
+    se = cold[0].parameters.standard_errors["AUV6"]
+    assert eyes_cold.min() - se <= eyes.min() and eyes.max() <= eyes_cold.max() + se, (eyes, eyes_cold, se)
