@@ -57,6 +57,20 @@ def test_standard_errors_api_json_and_columns(model):
     assert cols["AUV11_se"] == pytest.approx(se["AUV11"]) and cols["SU0_se"] == pytest.approx(se["Head height"])
 
 
+def test_standard_errors_json_bad_and_old(model):
+    from candidefit.errors import InputError
+
+    fitter, face = _face(model)
+    d = json.loads(json.dumps(fitter.fit(face.landmarks, image_size=face.image_size).to_dict()))
+    bad = dict(d, standard_errors={"shape": {"x": 1.0}, "animation": d["standard_errors"]["animation"]})
+    with pytest.raises(InputError, match="standard_errors shape units are not the model's"):
+        FitResult.from_dict(bad, model)
+    old = {k: v for k, v in d.items() if k not in ("standard_errors", "undetermined")}  # written before issue 22
+    p = FitResult.from_dict(old, model).parameters
+    assert p.se is None and p.standard_errors == {} and p.undetermined == ()
+    assert FitResult.from_dict(old, model).to_dict()["standard_errors"] is None
+
+
 def test_batch_rows_carry_se_columns(model):
     from candidefit.batch.units import face_rows
     from candidefit.batch.work import columns
