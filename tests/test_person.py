@@ -70,6 +70,37 @@ def test_one_view_gives_the_fit_itself(model, ibug, fitter, generator):
     assert np.array_equal(one.shape, alone.parameters.s)
 
 
+def test_each_result_is_the_fit_with_the_shared_shape_held_from_its_own_fit(model, fitter, generator):
+    _, views = synthetic_person(generator, 5, n=3)
+    person = fitter.fit_person(views)
+    for (landmarks, size), r in zip(views, person.results, strict=True):
+        own = fitter.fit(landmarks, image_size=size)
+        held = fitter.fit(landmarks, image_size=size, initial=own, fixed_shape=person.shape)
+        assert np.array_equal(r.parameters.a, held.parameters.a) and np.array_equal(r.camera.matrix, held.camera.matrix)
+        assert r.diagnostics.mse_px2 == held.diagnostics.mse_px2 and r.pose.yaw == held.pose.yaw
+        assert [w.code for w in r.warnings] == [w.code for w in held.warnings]
+
+
+def test_the_shape_steps_normal_equations_are_the_costs_gradient(model, fitter, generator):
+    from candidefit.fit.person import _solve, _ViewTerms, shape_step
+
+    _, views = synthetic_person(generator, 2, n=4)
+    starts = [_solve(fitter, fitter._problem(lm, size, None, None)[1]) for lm, size in views]
+    cols = fitter.setup().free[fitter.setup().free < model.n_shape_units]
+    terms = [_ViewTerms(fitter, st, cols, 0.25) for st in starts]
+    s0 = np.mean([st.p[cols] for st in starts], axis=0)
+
+    def cost(x):
+        return sum(t.cost(x)[1] for t in terms)
+
+    g = sum(t.normal_equations(s0)[1] for t in terms)  # Jᵀr: half the cost's gradient
+    h = 1e-6
+    numeric = [(cost(s0 + h * e) - cost(s0 - h * e)) / (2 * h) for e in np.eye(len(s0))]
+    assert np.allclose(numeric, 2 * g, rtol=1e-4, atol=1e-3 * np.abs(g).max())
+    costs = [cost(shape_step(terms, s0, steps=k)[0]) for k in range(4)]
+    assert costs == sorted(costs, reverse=True) and costs[2] < costs[0] - 10  # measured: 1017.1 -> 1001.9
+
+
 def test_a_bad_view_is_left_out_and_named(model, ibug, fitter, generator):
     s_true, views = synthetic_person(generator, 1, n=5)
     rng = np.random.default_rng(0)

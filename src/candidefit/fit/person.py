@@ -13,10 +13,12 @@ with the prior of the one shape counted once):
    camera) is left out of the shared shape, with a warning naming it;
 2. the shape step (:func:`shape_step`): the cameras and expressions of step 1 held, one damped
    Gauss–Newton problem in ``s`` over all views' landmark and prior residuals, from the mean of
-   their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``); each view's prior weight is
-   ``λ_i/n``, so that the prior on the one shape counts once, not once per image;
-3. each view fitted again with the shape held at ``s`` (``Fitter.fit(fixed_shape=s)``, warm
-   started from step 1: pose and expression free).
+   their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``, each view's from the solver's
+   compiled kernel); each view's prior weight is ``λ_i/n``, so that the prior on the one shape
+   counts once, not once per image;
+3. each view fitted again with the shape held at ``s`` (as ``Fitter.fit(fixed_shape=s)``, warm
+   started from step 1, its input not validated again: pose and expression free); only these
+   final results are made (FitResult and head pose), once each.
 
 The standard error of ``s`` is ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))``, ``σ̂²`` the landmark residuals'
 variance (their sum of squares over their count less the parameters fitted): conditional on
@@ -28,14 +30,14 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, _update_contour
-from candidefit.fit.prior import unit_normals_from_edges
+from candidefit.fit.kernels import normal_equations, triangle_columns
 from candidefit.fit.result import FitResult
 from candidefit.geometry.gauss_newton import damped_step
 
@@ -48,8 +50,6 @@ __all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_ste
 BAD_VIEW_CODES = ("non_finite", "large_reprojection_error", "camera_degenerate")
 #: The shape step's stopping rule: damped solves per step, relative decrease.
 _TRIES, _RTOL = 8, 1e-6
-#: Finite-difference step of the landmark Jacobian (the model points are linear in ``s``).
-_H = 1e-6
 
 
 @dataclass(frozen=True)
@@ -103,120 +103,128 @@ def _as_view(item, k: int) -> PersonView:
     return PersonView(item, name=f"view {k}")
 
 
-def _fitter_for(fitter: Fitter, scheme) -> Fitter:
-    """``fitter``, or one of its model and options with another scheme."""
-    if scheme is None or scheme is fitter.scheme or scheme == fitter.scheme:
-        return fitter
+def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter]:
+    """Each view's Fitter: ``fitter``, or one of its model and options per other scheme (made once)."""
     from candidefit.fit.fitter import Fitter
 
-    return Fitter(fitter.model, scheme, fitter.options)
+    made: dict = {}
+    for v in views:
+        if v.scheme is not None and v.scheme is not fitter.scheme and v.scheme != fitter.scheme \
+                and v.scheme not in made:
+            made[v.scheme] = Fitter(fitter.model, v.scheme, fitter.options)
+    return [fitter if v.scheme is None or v.scheme is fitter.scheme or v.scheme == fitter.scheme
+            else made[v.scheme] for v in views]
 
 
 class _ViewTerms:
-    """One view's residuals of Eq. 10 in the shape units ``cols``, its camera and expression
-    held: the landmarks ``P(X(s)) − f`` and ``√(λ·prior_share)·r`` of the prior (Eq. 9)."""
+    """One view's part of the shape step, its camera and expression held: Eq. 10's landmark
+    term ``‖P(X(s)) − f‖²`` and prior ``λ·prior_share·g(T̂(s, a))`` (Eq. 9) in the shape units
+    ``cols``, with the solver's compiled normal equations (the camera's columns none).
+    ``columns``: the prior's triangle columns in ``cols`` by Fitter, shared by the views."""
 
-    def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
+    def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0,
+                 columns: dict | None = None):
         setup = fitter.setup()
-        self.f, self.camera, p = start.f, start.camera, start.p
+        self.f, self.camera, self.p, self.cols = start.f, start.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
         if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
-            _update_contour(corr, setup, self.camera, p, self.f)
-        X, B = corr.points_and_basis(setup, p)
-        self.s0, self.X0, self.B = p[cols], X, np.ascontiguousarray(B[:, :, cols])
-        self.B_units = np.ascontiguousarray(np.moveaxis(self.B, 2, 0))  # (k, n, 3)
-        prior = setup.prior
-        self.e1, self.e2 = prior.edges(p)
-        self.de1, self.de2 = prior.de1[cols], prior.de2[cols]  # (k, T, 3)
-        self.term = fitter.term
-        self.root_lam = math.sqrt(start.lam * prior_share) if setup.method.prior else 0.0
+            _update_contour(corr, setup, self.camera, self.p, self.f)
+        X, B = corr.points_and_basis(setup, self.p)
+        self.s0, self.X0, self.B = self.p[cols], X, np.ascontiguousarray(B[:, :, cols])
+        n, k = len(X), len(cols)
+        self.rows = (np.tile(np.arange(k, dtype=np.int64), (n, 1)), np.full(n, k, dtype=np.int64))
+        self.prior, self.term = setup.prior, fitter.term
+        self.lam = start.lam * prior_share if setup.method.prior else 0.0
+        columns = {} if columns is None else columns
+        pc = columns.get(id(fitter))
+        if pc is None:
+            pc = columns[id(fitter)] = triangle_columns(self.prior.de1, self.prior.de2, cols, setup.free_triangles)
+        self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
         self.n_params = self.camera.n_params + int(np.count_nonzero(setup.free >= setup.n_shape))
 
-    def _edges(self, s: np.ndarray):
-        d = s - self.s0
-        k = len(d)
-        return (self.e1 + (d @ self.de1.reshape(k, -1)).reshape(self.e1.shape),
-                self.e2 + (d @ self.de2.reshape(k, -1)).reshape(self.e2.shape))
+    def _state(self, s: np.ndarray) -> tuple:
+        p = self.p.copy()
+        p[self.cols] = s
+        return (self.X0 + self.B @ (s - self.s0), *self.prior.edges(p))
 
-    def residuals(self, s: np.ndarray) -> np.ndarray:
-        r = (self.camera.project(self.X0 + self.B @ (s - self.s0)) - self.f).ravel()
-        if not self.root_lam:
-            return r
-        return np.concatenate([r, self.root_lam * self.term.residuals(*self._edges(s))])
+    def cost(self, s: np.ndarray) -> tuple[float, float]:
+        """The landmark term and the view's whole cost at ``s``."""
+        X, e1, e2 = self._state(s)
+        d = self.camera.project(X) - self.f
+        rss = float(np.vdot(d, d))
+        return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
-    def jacobian(self, s: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The Jacobian of :meth:`residuals` at ``s`` (``r`` its value), (len(r), k): the
-        landmarks' by forward differences (the model points are linear in ``s``), the paper's
-        prior's in closed form (other prior terms: forward differences)."""
-        X = self.X0 + self.B @ (s - self.s0)
-        k, n = len(s), len(X)
-        Xs = (X[None] + _H * self.B_units).reshape(-1, 3)  # every unit's step at once
-        J = np.empty((len(r), k))
-        J[:2 * n] = ((self.camera.project(Xs).reshape(k, -1) - (r[:2 * n] + self.f.ravel())) / _H).T
-        if self.root_lam:
-            J[2 * n:] = self.root_lam * self._prior_jacobian(s, r[2 * n:] / self.root_lam)
-        return J
+    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
+        X, e1, e2 = self._state(s)
+        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
+                                   self.lam, e1, e2, self.prior_args)
+        return H, g
 
-    def _prior_jacobian(self, s: np.ndarray, r: np.ndarray) -> np.ndarray:
-        e1, e2 = self._edges(s)
-        if self.term.name != "normals":
-            return np.stack([(self.term.residuals(e1 + _H * a, e2 + _H * b) - r) / _H
-                             for a, b in zip(self.de1, self.de2, strict=True)], axis=1)
-        n, norm = unit_normals_from_edges(e1, e2)  # r = n − n̄: dn = (dc − n·(n·dc)) / ‖c‖
-        dc = np.cross(self.de1, e2[None]) + np.cross(e1[None], self.de2)  # (k, T, 3)
-        dn = (dc - n[None] * np.einsum("ktj,tj->kt", dc, n)[:, :, None]) / norm[None, :, None]
-        return dn.reshape(len(s), -1).T
+
+def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    eqs = [t.normal_equations(s) for t in terms]
+    return sum(H for H, _ in eqs), sum(g for _, g in eqs)  # type: ignore[return-value]
 
 
 def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """The shape minimising the views' summed residuals, their cameras and expressions held, and
-    its standard error: damped Gauss–Newton steps from ``s`` on the normal equations
-    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`; the
-    Jacobian of the start kept: the model points are linear in ``s``). The standard error is
-    ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))``, σ̂² the landmark residuals' sum of squares over their count
-    less the parameters fitted. ``steps``: Gauss–Newton steps at most (0: the SE at ``s``)."""
-    rs = [t.residuals(s) for t in terms]
-    Js = [t.jacobian(s, r) for t, r in zip(terms, rs, strict=True)]
-    H = sum((J.T @ J for J in Js), np.zeros((len(s), len(s))))
-    D = np.diag(np.maximum(np.diag(H), 1e-12))
-    cost, mu = sum(float(r @ r) for r in rs), 1e-3
+    """The shape minimising the views' summed cost, their cameras and expressions held, and its
+    standard error: damped Gauss–Newton steps from ``s`` on the normal equations
+    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`). The standard
+    error is ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))`` at the shape found, σ̂² the landmark residuals' sum
+    of squares over their count less the parameters fitted. ``steps``: Gauss–Newton steps at
+    most (0: the SE at ``s``)."""
+    costs = [t.cost(s) for t in terms]
+    cost, mu = sum(c for _, c in costs), 1e-3
     for _ in range(steps):
-        g = sum((J.T @ r for J, r in zip(Js, rs, strict=True)), np.zeros(len(s)))
+        H, g = _summed(terms, s)
+        D = np.diag(np.maximum(np.diag(H), 1e-12))
 
-        def solve(m: float, g=g) -> np.ndarray:
+        def solve(m: float, H=H, g=g, D=D) -> np.ndarray:
             return -np.linalg.solve(H + m * D, g)
 
         def trial(delta: np.ndarray, cost=cost, s=s):
-            r_new = [t.residuals(s + delta) for t in terms]
-            c_new = sum(float(r @ r) for r in r_new)
-            return (s + delta, r_new, c_new) if math.isfinite(c_new) and c_new < cost else None
+            new = [t.cost(s + delta) for t in terms]
+            c_new = sum(c for _, c in new)
+            return (s + delta, new, c_new) if math.isfinite(c_new) and c_new < cost else None
 
         state, mu, _ = damped_step(solve, trial, mu, _TRIES)
         if state is None:
             break
-        s, rs, new = state
+        s, costs, new = state
         done = cost - new <= _RTOL * cost
         cost = new
         if done:
             break
     n_data = sum(2 * len(t.f) for t in terms)
-    rss = sum(float(r[:2 * len(t.f)] @ r[:2 * len(t.f)]) for t, r in zip(terms, rs, strict=True))
     dof = n_data - len(s) - sum(t.n_params for t in terms)
-    sigma2 = rss / dof if dof > 0 else math.nan
+    sigma2 = sum(rss for rss, _ in costs) / dof if dof > 0 else math.nan
     with np.errstate(invalid="ignore"):
-        return s, np.sqrt(sigma2 * np.diag(np.linalg.pinv(H, hermitian=True)))
+        return s, np.sqrt(sigma2 * np.diag(np.linalg.pinv(_summed(terms, s)[0], hermitian=True)))
 
 
 class _Start(NamedTuple):
     """A view's fit as the alternation uses it (the solver's outcome, its result not yet made):
-    the feature points used, the camera, ``p = [s; a]``, the prior weight used, the outcome."""
+    the validated problem and what the solver found."""
 
-    f: np.ndarray
-    camera: Any
-    p: np.ndarray
-    lam: float
+    posed: Any
     outcome: Any
-    image_size: tuple[int, int] | None
+
+    @property
+    def f(self) -> np.ndarray:
+        return self.posed.problem.f
+
+    @property
+    def camera(self) -> Any:
+        return self.outcome.camera
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.outcome.p
+
+    @property
+    def lam(self) -> float:
+        return self.outcome.lambda_used
 
 
 class _Params(NamedTuple):
@@ -224,26 +232,27 @@ class _Params(NamedTuple):
     a: np.ndarray
 
 
-class _Warm(NamedTuple):
-    """A warm start (:class:`~candidefit.fit.fitter.InitialPoint`) from a :class:`_Start`."""
-
-    parameters: _Params
-    camera: Any
-
-
-def _solve(fitter: Fitter, view: PersonView, initial=None, fixed_shape=None) -> _Start:
-    """One fit of ``view`` as ``Fitter.fit`` runs it, without making its result (InputError as
-    ``fit``)."""
+def _solve(fitter: Fitter, posed) -> _Start:
+    """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result."""
     t_start = time.perf_counter()
-    _, posed = fitter._problem(view.landmarks, view.image_size, initial, fixed_shape)
     with fitter._one_blas_thread():
-        out = fitter._solve(posed, t_start)
-    return _Start(posed.problem.f, out.camera, out.p, out.lambda_used, out, out.image_size)
+        return _Start(posed, fitter._solve(posed, t_start))
 
 
-def _result(fitter: Fitter, start: _Start) -> FitResult:
-    """The FitResult of a view's own fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(False).result(start.f, start.image_size, start.outcome)
+def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
+    """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
+    return fitter._prepared_for(fixed_shape).result(start.f, start.outcome.image_size, start.outcome)
+
+
+def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> FitResult:
+    """``Fitter.fit(landmarks, fixed_shape=shape)`` warm started from the view's own fit (pose
+    and expression free), its input not validated again."""
+    prep = fitter._prepared_for(True)
+    p0 = start.p.copy()
+    p0[~prep.free_mask] = 0.0
+    p0[:len(shape)] = shape
+    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.camera)
+    return _result(fitter, _solve(fitter, start.posed._replace(problem=problem)), fixed_shape=True)
 
 
 def _bad_reason(start: _Start) -> str | None:
@@ -260,11 +269,12 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
     left_out: dict[str, str] = {}
     for fitter, view in zip(fitters, views, strict=True):
         try:
-            start = _solve(fitter, view)
+            posed = fitter._problem(view.landmarks, view.image_size, None, None)[1]
         except InputError as exc:
             starts.append(None)
             left_out[str(view.name)] = f"bad input: {exc}"
             continue
+        start = _solve(fitter, posed)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:
@@ -313,7 +323,7 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     views = [_as_view(item, k) for k, item in enumerate(items)]
     if not views:
         raise InputError("items must hold at least one view", param="items")
-    fitters = [_fitter_for(fitter, v.scheme) for v in views]
+    fitters = _fitters_for(fitter, views)
     starts, left_out = _first_fits(fitters, views)
     names = tuple(str(v.name) for v in views)
     for name, why in left_out.items():
@@ -326,7 +336,8 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
     results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], st)
                                        for k, st in enumerate(starts)]
-    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
+    columns: dict[int, Any] = {}  # the prior's columns in cols, once per Fitter
+    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good), columns) for k, st in good.items()]
     s0 = np.mean([st.p[cols] for st in good.values()], axis=0)
     if len(good) == 1:  # the view's own fit is the answer
         s, se = shape_step(terms, s0, steps=0)
@@ -337,8 +348,7 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
         full = np.zeros(ks)
         full[cols] = s
         for k, st in good.items():
-            results[k] = fitters[k].fit(views[k].landmarks, image_size=views[k].image_size,
-                                        initial=_Warm(_Params(st.p[:ks], st.p[ks:]), st.camera), fixed_shape=full)
+            results[k] = _refit(fitters[k], st, full)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = s, se
     return PersonFit(shape, shape_err, tuple(results), names, left_out)
