@@ -413,6 +413,73 @@ def test_unit_rows_are_the_library_fits(muct_slice, shared_dir, model):
     assert (row["source"], row["face"], row["error"]) == ("/no/such", -1, "/no/such: no such file or folder")
 
 
+def test_muct_rows_grouped_by_subject_share_one_shape_per_person(muct_slice, model):
+    """``group="subject"``: each person's faces (a subject, its mirrored copies apart) in one
+    unit, fitted by ``Fitter.fit_person``: their rows hold its shared shape and per-face results,
+    ``person`` names it; a face alone keeps its own fit."""
+    from candidefit.batch.plan import muct_person
+    from candidefit.evaluation.muct_data import read_muct
+    from candidefit.fit.fitter import Fitters
+    from candidefit.fit.person import PersonView
+    from candidefit.fit.schemes import muct68
+
+    config = BatchConfig(chunk_size=30, group="subject")
+    chunks = [u for u in plan_units([muct_slice], config, lambda _m: None) if isinstance(u, MuctChunk)]
+    faces = {f.name: f for f in read_muct(muct_slice, warn=lambda _m: None).faces}
+    assert sorted(n for u in chunks for n in u.names) == sorted(faces)
+    by_person: dict = {}
+    for u in chunks:
+        assert len(u.names) >= 30 or u is chunks[-1]
+        for name, person in zip(u.names, u.persons, strict=True):
+            assert person == muct_person(name) and person is not None
+            by_person.setdefault(person, set()).add(u.chunk)
+    assert len(by_person) >= 5 and all(len(c) == 1 for c in by_person.values())  # a person in one unit
+    state = WorkerState(model)
+    rows = {r["item"]: r for u in chunks for r in u.rows(state, config)}
+    fitters = Fitters(model)
+    for person in by_person:
+        group = [f for f in faces.values() if muct_person(f.name) == person]
+        views = [PersonView(f.landmarks, f.image_size, f.scheme(muct68()), f.name) for f in group]
+        joint = fitters.get(views[0].scheme).fit_person(views)
+        for f, res in zip(group, joint.results, strict=True):
+            r = rows[f.name]
+            assert r["person"] == (None if f.name in joint.left_out else person) and r["error"] is None
+            assert [r[f"SU{k}"] for k in range(14)] == res.parameters.s.tolist()
+            assert [r[a] for a in model.animation_unit_ids] == res.parameters.a.tolist()
+            assert r["mse_px2"] == res.diagnostics.mse_px2 and r["line"] == f.line
+    shared = [r for r in rows.values() if r["person"] == "i000"]
+    assert len(shared) == 15 and len({tuple(r[f"SU{k}"] for k in range(14)) for r in shared}) == 1
+    assert BatchConfig(group="subject").fingerprint() != BatchConfig().fingerprint()
+    assert "group" not in BatchConfig().fingerprint_fields()  # older datasets keep their fingerprint
+    from candidefit.batch.runner import _checked
+
+    with pytest.raises(InputError, match="group must be 'subject', got 'session'"):
+        _checked(BatchConfig(group="session"), None, "unused", {})
+
+
+def test_cli_group_names_the_flag(dask_env, muct_slice, tmp_path, capsys):
+    from candidefit.cli.app import main
+
+    assert main(["batch", str(muct_slice), "--group", "session", "-o", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "candidefit: error: --group must be 'subject', got 'session'"]
+    assert not (tmp_path / "o").exists()
+
+
+def test_grouped_partitions_have_the_person_column(muct_slice, model):
+    pytest.importorskip("pyarrow")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from candidefit.batch.work import run_unit
+
+    for group, names in ((None, []), ("subject", ["person"])):
+        config = BatchConfig(chunk_size=30, group=group)
+        unit = plan_units([muct_slice], config, lambda _m: None)[-1]  # the skipped rows: no fit needed
+        table = pq.read_table(pa.BufferReader(run_unit(unit, config, model)))
+        assert [c for c in table.column_names if c == "person"] == names
+
+
 def test_fingerprint_and_manifest(tmp_path):
     """The fingerprint changes with what changes the rows, not with the output or the overlays;
     the manifest round-trips, keeps the units of an earlier plan, and a foreign one is refused;

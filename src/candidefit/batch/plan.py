@@ -8,7 +8,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from candidefit.batch.units import (
@@ -83,15 +83,45 @@ def _muct_units(source: str, config: BatchConfig, warn: Callable[[str], None]) -
     for note in notes:
         if note not in skipped:
             warn(note)
-    slug, n = input_slug(source), config.chunk_size
+    slug = input_slug(source)
     out: list[WorkUnit] = []
-    for c, k in enumerate(range(0, len(data.faces), n)):
-        faces = data.faces[k:k + n]
+    for c, (faces, persons) in enumerate(_muct_chunks(data.faces, config.chunk_size, config.group is not None)):
         out.append(MuctChunk(slug, source, c, names=tuple(f.name for f in faces), lines=tuple(f.line for f in faces),
-                             landmarks=np.stack([f.landmarks for f in faces]), image_size=faces[0].image_size))
+                             landmarks=np.stack([f.landmarks for f in faces]), image_size=faces[0].image_size,
+                             persons=persons))
     if data.skipped:
         out.append(SkippedRows(slug, source, len(out), skipped=tuple((r.line, r.name, r.reason) for r in data.skipped)))
     return out
+
+
+def muct_person(name: str) -> str | None:
+    """The person a MUCT face shows, for ``group="subject"``: its subject, a mirrored copy apart
+    (mirroring flips the shape's asymmetric unit), as its name begins; None for another name.
+
+    >>> muct_person("i012sc-mg"), muct_person("ir012qa-fn"), muct_person("face.jpg")
+    ('i012', 'ir012', None)
+    """
+    from candidefit.evaluation.muct_data import parse_muct_name
+
+    info = parse_muct_name(name)
+    return None if info is None else f"{'ir' if info.mirrored else 'i'}{info.subject:03d}"
+
+
+def _muct_chunks(faces: Sequence, n: int, grouped: bool) -> list[tuple[list, tuple]]:
+    """The faces in chunks of ``n`` and, ``grouped``, each face's person (:func:`muct_person`):
+    a person's faces together in one chunk (in the order of their first face), a chunk filled with
+    whole persons to at least ``n`` faces."""
+    if not grouped:
+        return [(list(faces[k:k + n]), ()) for k in range(0, len(faces), n)]
+    by_person: dict = {}
+    for k, f in enumerate(faces):
+        by_person.setdefault(muct_person(f.name) or k, []).append(f)  # an unnamed face alone
+    chunks: list[tuple[list, tuple]] = []
+    for key, group in by_person.items():
+        if not chunks or len(chunks[-1][0]) >= n:
+            chunks.append(([], ()))
+        chunks[-1] = (chunks[-1][0] + group, chunks[-1][1] + (key if isinstance(key, str) else None,) * len(group))
+    return chunks
 
 
 def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:

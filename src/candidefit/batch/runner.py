@@ -350,6 +350,8 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
                         ("video_chunk", config.video_chunk)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
+    if config.group not in (None, "subject"):
+        raise InputError(f"group must be 'subject', got {config.group!r}", param="group")
     size = config.image_size
     return replace(config, options=merge_options(config.options, fit_kwargs), detector=config.detector.validated(),
                    all_faces=bool(config.all_faces), image_size=None if size is None else (int(size[0]), int(size[1])),

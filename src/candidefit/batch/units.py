@@ -186,34 +186,71 @@ class SkippedRows(WorkUnit):
 @dataclass(frozen=True)
 class MuctChunk(WorkUnit):
     """Consecutive faces of a MUCT-style landmark table (:mod:`candidefit.evaluation.muct_data`),
-    each fitted with the pairs of its available points (a per-face sub-scheme of ``muct68``)."""
+    each fitted with the pairs of its available points (a per-face sub-scheme of ``muct68``);
+    with ``persons`` (one per face, None: alone) the faces of one person are fitted with one
+    shared shape (``Fitter.fit_person``), its name in their rows' ``person`` column."""
 
     names: tuple[str, ...] = ()
     lines: tuple[int, ...] = ()
     landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 68, 2)), compare=False)
     image_size: tuple[int, int] = (480, 640)
+    persons: tuple[str | None, ...] = ()
 
     @property
     def n_items(self) -> int:
         return len(self.names)
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        available = np.all(np.isfinite(self.landmarks), axis=2)
-        bases, results, boxes, timings, errors = [], [], [], [], []
-        for k, (name, line, lm, ok) in enumerate(zip(self.names, self.lines, self.landmarks, available, strict=True)):
-            t = time.perf_counter()
-            base = self._base(k, item=name, line=int(line), n_detected=None)
-            try:
-                res = state.muct_fitter(ok, config.options).fit(lm, image_size=self.image_size)
-                base, box, error = {**base, "face": 0}, (*np.min(lm[ok], axis=0), *np.max(lm[ok], axis=0)), None
-            except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on
-                res, box, error = None, None, error_message(exc)
-            bases.append(base)
-            results.append(res)
-            boxes.append(box)
-            errors.append(error)
-            timings.append({"fit": time.perf_counter() - t})
-        return face_rows(state.model, bases, results, boxes, [None] * len(bases), timings, errors)
+        persons = self.persons or (None,) * len(self.names)
+        fits: dict[int, tuple] = {}  # face -> (result, error, seconds, person)
+        for person in dict.fromkeys(persons):
+            ks = [k for k, p in enumerate(persons) if p == person]
+            if person is None:
+                fits.update((k, (*self._fit(state, config.options, k), None)) for k in ks)
+            else:
+                fits.update(zip(ks, self._fit_person(state, config.options, ks, person), strict=True))
+        bases, boxes = [], []
+        for k, (name, line, lm) in enumerate(zip(self.names, self.lines, self.landmarks, strict=True)):
+            res, _, _, person = fits[k]
+            extra = {"person": person} if self.persons else {}
+            bases.append(self._base(k, item=name, line=int(line), n_detected=None, **extra,
+                                    **({"face": 0} if res is not None else {})))
+            ok = np.all(np.isfinite(lm), axis=1)
+            boxes.append((*np.min(lm[ok], axis=0), *np.max(lm[ok], axis=0)) if res is not None else None)
+        return face_rows(state.model, bases, [fits[k][0] for k in range(len(bases))], boxes, [None] * len(bases),
+                         [{"fit": fits[k][2]} for k in range(len(bases))], [fits[k][1] for k in range(len(bases))])
+
+    def _fit(self, state, options, k: int) -> tuple:
+        """Face ``k`` fitted alone: ``(result or None, error or None, seconds)``."""
+        t = time.perf_counter()
+        lm = self.landmarks[k]
+        try:
+            res = state.muct_fitter(np.all(np.isfinite(lm), axis=1), options).fit(lm, image_size=self.image_size)
+            return res, None, time.perf_counter() - t
+        except Exception as exc:  # noqa: BLE001 - recorded against this face; the others go on
+            return None, error_message(exc), time.perf_counter() - t
+
+    def _fit_person(self, state, options, ks: list[int], person: str) -> list[tuple]:
+        """The faces ``ks`` of ``person`` fitted with one shared shape: per face ``(result, error,
+        seconds (the group's share), person, or None for a face left out of the shared shape)``;
+        when none can be fitted, each alone."""
+        from candidefit.fit.person import PersonView
+
+        t = time.perf_counter()
+        fitters = [state.muct_fitter(np.all(np.isfinite(self.landmarks[k]), axis=1), options) for k in ks]
+        views = [PersonView(self.landmarks[k], self.image_size, f.scheme, self.names[k]) for k, f in zip(ks, fitters,
+                                                                                                       strict=True)]
+        try:
+            joint = fitters[0].fit_person(views)
+        except InputError:
+            return [(*self._fit(state, options, k), None) for k in ks]
+        share = (time.perf_counter() - t) / len(ks)
+        out = []
+        for view, res in zip(views, joint.results, strict=True):
+            why = joint.left_out.get(str(view.name))
+            error = None if res is not None else " ".join(str(why).removeprefix("bad input: ").split())
+            out.append((res, error, share, None if why else person))
+        return out
 
 
 def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, frame: int = 0,

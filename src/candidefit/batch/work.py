@@ -24,7 +24,7 @@ PLUGIN_NAME = "candidefit-batch"
 #: The Parquet metadata key of a unit's warnings (:func:`partition_warnings`).
 _WARNINGS_KEY = "candidefit.warnings"
 #: Settings of :class:`BatchConfig` added after the first release, with their defaults.
-ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000}
+ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000, "group": None}
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,9 @@ class BatchConfig:
     """The settings of a batch that change its rows (their fingerprint guards a dataset): fit
     ``options``, ``detector``, ``all_faces`` and ``min_score`` (:class:`FaceSearch`), every
     ``every``-th video frame, ``image_size`` and ``scheme`` of landmark files, MUCT rows per unit
-    (``chunk_size``), video frames per unit (``video_chunk``), ``max_pixels``; and, not in the
+    (``chunk_size``), video frames per unit (``video_chunk``), ``max_pixels``, ``group``
+    (``"subject"``: a MUCT table's faces of one subject fitted with one shared shape,
+    ``Fitter.fit_person``; their rows' ``person`` column names it); and, not in the
     fingerprint, ``overlays`` (written under ``out/_overlays/``) and ``out``.
 
     >>> BatchConfig(every=2).fingerprint() == BatchConfig().fingerprint()
@@ -73,6 +75,7 @@ class BatchConfig:
     chunk_size: int = 250
     video_chunk: int = 3000
     max_pixels: int = 40_000_000
+    group: str | None = None
     overlays: bool = False
     out: str = "."
 
@@ -144,21 +147,22 @@ def _state(model) -> WorkerState:
     return state if state is not None else WorkerState(model)
 
 
-def columns(model) -> list[str]:
-    """The dataset's columns, in order (without the ``input`` partition column)."""
+def columns(model, grouped: bool = False) -> list[str]:
+    """The dataset's columns, in order (without the ``input`` partition column); ``grouped``
+    (``BatchConfig.group``): and ``person``, the group whose shared shape a row holds (None: its own)."""
     shape, animation = parameter_columns(model)
-    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS)
+    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS) + (["person"] if grouped else [])
 
 
-def arrow_schema(model):
+def arrow_schema(model, grouped: bool = False):
     """The Arrow schema of every partition (the same types whatever a partition holds)."""
     import pyarrow as pa
 
     types = {"chunk": pa.int32(), "row": pa.int32(), "source": pa.string(), "item": pa.string(),
              "line": pa.int64(), "frame": pa.int64(), "face": pa.int32(), "n_detected": pa.int32(),
              "e_flip": pa.int32(), "converged": pa.bool_(), "method": pa.string(), "warnings": pa.string(),
-             "error": pa.string()}
-    return pa.schema([(c, types.get(c, pa.float64())) for c in columns(model)])
+             "error": pa.string(), "person": pa.string()}
+    return pa.schema([(c, types.get(c, pa.float64())) for c in columns(model, grouped)])
 
 
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
@@ -175,7 +179,7 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
         except Exception as exc:  # noqa: BLE001 - the unit is recorded as failed
             rows = [face_row(state.model, {"chunk": unit.chunk, "row": 0, "source": unit.source},
                              error=error_message(exc))]
-    schema = arrow_schema(state.model)
+    schema = arrow_schema(state.model, config.group is not None)
     notes = list(dict.fromkeys(" ".join(str(w.message).split()) for w in caught))
     if notes:
         schema = schema.with_metadata({_WARNINGS_KEY: json.dumps(notes)})

@@ -74,6 +74,8 @@ def batch(
     scheme: str = SchemeOpt,
     chunk_size: int = typer.Option(250, "--chunk-size", min=1, help="MUCT table rows per work unit."),
     video_chunk: int = typer.Option(3000, "--video-chunk", min=1, help="Video frames per work unit."),
+    group: str | None = typer.Option(None, "--group", help="subject: fit a MUCT table's faces of each subject "
+                                     "with one shared shape (fit --same-person); rows name it in 'person'."),
     overlays: bool = typer.Option(False, "--overlays", help="Also write each photo's outputs under OUT/_overlays/."),
     resume: bool = typer.Option(False, "--resume", help="Keep the partitions on disk, fit the rest (the default)."),
     restart: bool = typer.Option(False, "--restart", help="Remove the dataset and start again."),
@@ -103,7 +105,7 @@ def batch(
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
-                             video_chunk=video_chunk, max_pixels=max_px, overlays=overlays)
+                             video_chunk=video_chunk, max_pixels=max_px, group=group, overlays=overlays)
         summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
                       resume=not restart, retry_failed=retry_failed, model=m,
                       hooks=BatchHooks(bar, stderr_line, warning_line))
