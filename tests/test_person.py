@@ -55,6 +55,10 @@ def test_the_joint_shape_of_five_views_halves_the_single_view_vertex_error(model
         z.append(np.abs(joint.shape - s_true)[list(estimable)] / se)
     # measured: 0.457 (the mean of the single-view shapes: 0.518)
     assert np.mean(ratios) <= 0.5
+    # the SE, camera and expression profiled out, is calibrated: 2 SE hold the error of about 95%
+    # of the units (measured: 0.962; the SE conditional on them held only 65-69%)
+    coverage = float(np.mean(np.concatenate(z) <= 2))
+    assert 0.9 <= coverage <= 0.99
     assert np.isnan(joint.shape_se[[u for u in range(14) if u not in estimable]]).all()
 
 
@@ -97,7 +101,7 @@ def test_the_shape_steps_normal_equations_are_the_costs_gradient(model, fitter, 
     h = 1e-6
     numeric = [(cost(s0 + h * e) - cost(s0 - h * e)) / (2 * h) for e in np.eye(len(s0))]
     assert np.allclose(numeric, 2 * g, rtol=1e-4, atol=1e-3 * np.abs(g).max())
-    costs = [cost(shape_step(terms, s0, steps=k)[0]) for k in range(4)]
+    costs = [cost(shape_step(terms, s0, steps=k)) for k in range(4)]
     assert costs == sorted(costs, reverse=True) and costs[2] < costs[0] - 10  # measured: 1017.1 -> 1001.9
 
 

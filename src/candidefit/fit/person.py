@@ -20,13 +20,14 @@ with the prior of the one shape counted once):
    started from step 1, its input not validated again: pose and expression free); only these
    final results are made (FitResult and head pose), once each.
 
-The standard error of ``s`` is ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))``, ``σ̂²`` the landmark residuals'
-variance (their sum of squares over their count less the parameters fitted): conditional on
-the cameras and expressions.
+The standard error of ``s`` (:func:`shape_standard_error`) is from the joint normal equations
+of all views at the final fits, each view's camera and expression profiled out (their Schur
+complement), not conditional on them.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -44,7 +45,8 @@ from candidefit.geometry.gauss_newton import damped_step
 if TYPE_CHECKING:
     from candidefit.fit.fitter import Fitter
 
-__all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_step", "spread_views"]
+__all__ = ["PersonView", "PersonFit", "BAD_VIEW_CODES", "fit_person", "shape_step", "shape_standard_error",
+           "spread_views"]
 
 #: A view whose own fit has one of these warnings is left out of the shared shape.
 BAD_VIEW_CODES = ("non_finite", "large_reprojection_error", "camera_degenerate")
@@ -116,14 +118,20 @@ def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter]:
             else made[v.scheme] for v in views]
 
 
+@functools.lru_cache(maxsize=16)
+def _prior_columns(setup, cols: tuple[int, ...]):
+    """The prior's triangle columns (:func:`~candidefit.fit.kernels.triangle_columns`) of a
+    setup's moved triangles in the parameters ``cols``, made once."""
+    return triangle_columns(setup.prior.de1, setup.prior.de2, np.array(cols, dtype=np.int64), setup.free_triangles)
+
+
 class _ViewTerms:
     """One view's part of the shape step, its camera and expression held: Eq. 10's landmark
     term ``‖P(X(s)) − f‖²`` and prior ``λ·prior_share·g(T̂(s, a))`` (Eq. 9) in the shape units
     ``cols``, with the solver's compiled normal equations (the camera's columns none).
-    ``columns``: the prior's triangle columns in ``cols`` by Fitter, shared by the views."""
+    ``cols`` may also hold expression columns (after the shape's)."""
 
-    def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0,
-                 columns: dict | None = None):
+    def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
         self.f, self.camera, self.p, self.cols = start.f, start.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
@@ -131,14 +139,11 @@ class _ViewTerms:
             _update_contour(corr, setup, self.camera, self.p, self.f)
         X, B = corr.points_and_basis(setup, self.p)
         self.s0, self.X0, self.B = self.p[cols], X, np.ascontiguousarray(B[:, :, cols])
-        n, k = len(X), len(cols)
-        self.rows = (np.tile(np.arange(k, dtype=np.int64), (n, 1)), np.full(n, k, dtype=np.int64))
+        nz = np.any(self.B != 0.0, axis=1)  # each point's nonzero columns, first and increasing
+        self.rows = (np.argsort(~nz, axis=1, kind="stable").astype(np.int64), nz.sum(axis=1).astype(np.int64))
         self.prior, self.term = setup.prior, fitter.term
         self.lam = start.lam * prior_share if setup.method.prior else 0.0
-        columns = {} if columns is None else columns
-        pc = columns.get(id(fitter))
-        if pc is None:
-            pc = columns[id(fitter)] = triangle_columns(self.prior.de1, self.prior.de2, cols, setup.free_triangles)
+        pc = _prior_columns(setup, tuple(int(c) for c in cols))
         self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
         self.n_params = self.camera.n_params + int(np.count_nonzero(setup.free >= setup.n_shape))
 
@@ -154,10 +159,12 @@ class _ViewTerms:
         rss = float(np.vdot(d, d))
         return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
-    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
+    def normal_equations(self, s: np.ndarray, with_camera: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`;
+        ``with_camera``: the camera's columns first)."""
         X, e1, e2 = self._state(s)
-        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
+        nc = self.camera.n_params if with_camera else 0
+        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, nc,
                                    self.lam, e1, e2, self.prior_args)
         return H, g
 
@@ -167,13 +174,10 @@ def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndar
     return sum(H for H, _ in eqs), sum(g for _, g in eqs)  # type: ignore[return-value]
 
 
-def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """The shape minimising the views' summed cost, their cameras and expressions held, and its
-    standard error: damped Gauss–Newton steps from ``s`` on the normal equations
-    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`). The standard
-    error is ``sqrt(diag(σ̂²·(Σ JᵢᵀJᵢ)⁻¹))`` at the shape found, σ̂² the landmark residuals' sum
-    of squares over their count less the parameters fitted. ``steps``: Gauss–Newton steps at
-    most (0: the SE at ``s``)."""
+def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.ndarray:
+    """The shape minimising the views' summed cost, their cameras and expressions held: damped
+    Gauss–Newton steps (at most ``steps``) from ``s`` on the normal equations
+    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`)."""
     costs = [t.cost(s) for t in terms]
     cost, mu = sum(c for _, c in costs), 1e-3
     for _ in range(steps):
@@ -196,11 +200,41 @@ def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> tuple[
         cost = new
         if done:
             break
-    n_data = sum(2 * len(t.f) for t in terms)
-    dof = n_data - len(s) - sum(t.n_params for t in terms)
-    sigma2 = sum(rss for rss, _ in costs) / dof if dof > 0 else math.nan
+    return s
+
+
+def _scaled_pinv(A: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
+    """The pseudo-inverse of the symmetric ``A`` after scaling it to a unit diagonal (its
+    parameters' units differ by orders of magnitude), eigenvalues below ``rcond``·largest dropped."""
+    d = 1.0 / np.sqrt(np.maximum(np.diag(A), 1e-300))
+    w, V = np.linalg.eigh(A * d[:, None] * d[None])
+    keep = w > rcond * w.max()
+    return (d[:, None] * V[:, keep] / w[keep]) @ (V[:, keep].T * d[None])
+
+
+def _marginal_information(term: _ViewTerms, k: int) -> np.ndarray:
+    """A view's information on the shape (its first ``k`` columns) with its camera and expression
+    free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal equations."""
+    H, _ = term.normal_equations(term.s0, with_camera=True)
+    nc = term.camera.n_params
+    H = np.roll(H, -nc, axis=(0, 1))  # [shape, expression, camera]
+    H_so, H_oo = H[:k, k:], H[k:, k:]
+    # a relative ridge of 1e-10 makes H_oo regular where the camera has a gauge (a projective P's
+    # scale), a direction H_so does not see
+    ridge = np.diag(1e-10 * np.maximum(np.diag(H_oo), 1e-300))
+    return H[:k, :k] - H_so @ np.linalg.solve(H_oo + ridge, H_so.T)
+
+
+def shape_standard_error(terms: list[_ViewTerms], k: int) -> np.ndarray:
+    """The standard error of the shared shape (the ``terms``' first ``k`` columns, at the final
+    fits) from the joint normal equations of all views: ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i``
+    each view's :func:`_marginal_information` (its camera and expression profiled out), σ̂² the
+    landmark residuals' sum of squares over their count less the parameters fitted."""
+    rss = sum(t.cost(t.s0)[0] for t in terms)
+    dof = sum(2 * len(t.f) for t in terms) - k - sum(t.n_params for t in terms)
+    info = sum((_marginal_information(t, k) for t in terms), np.zeros((k, k)))
     with np.errstate(invalid="ignore"):
-        return s, np.sqrt(sigma2 * np.diag(np.linalg.pinv(_summed(terms, s)[0], hermitian=True)))
+        return np.sqrt((rss / dof if dof > 0 else math.nan) * np.diag(_scaled_pinv(info)))
 
 
 class _Start(NamedTuple):
@@ -244,15 +278,15 @@ def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResu
     return fitter._prepared_for(fixed_shape).result(start.f, start.outcome.image_size, start.outcome)
 
 
-def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> FitResult:
+def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     """``Fitter.fit(landmarks, fixed_shape=shape)`` warm started from the view's own fit (pose
-    and expression free), its input not validated again."""
+    and expression free), its input not validated again; its result not yet made."""
     prep = fitter._prepared_for(True)
     p0 = start.p.copy()
     p0[~prep.free_mask] = 0.0
     p0[:len(shape)] = shape
     problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.camera)
-    return _result(fitter, _solve(fitter, start.posed._replace(problem=problem)), fixed_shape=True)
+    return _solve(fitter, start.posed._replace(problem=problem))
 
 
 def _bad_reason(start: _Start) -> str | None:
@@ -336,22 +370,29 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
     results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], st)
                                        for k, st in enumerate(starts)]
-    columns: dict[int, Any] = {}  # the prior's columns in cols, once per Fitter
-    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good), columns) for k, st in good.items()]
+    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
     s0 = np.mean([st.p[cols] for st in good.values()], axis=0)
-    if len(good) == 1:  # the view's own fit is the answer
-        s, se = shape_step(terms, s0, steps=0)
-        (k, st), = good.items()
-        results[k] = _result(fitters[k], st)
-    else:
-        s, se = shape_step(terms, s0)
-        full = np.zeros(ks)
-        full[cols] = s
-        for k, st in good.items():
-            results[k] = _refit(fitters[k], st, full)
+    final = dict(good)  # the one view's own fit is the answer
+    with fitter._one_blas_thread():  # small matrices: threads only cost
+        if len(good) > 1:
+            full = np.zeros(ks)
+            full[cols] = shape_step(terms, s0)
+            final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
+        se = shape_standard_error(_final_terms(fitters, final, cols, len(good)), len(cols))
+    for k, st in final.items():
+        results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
-    shape[cols], shape_err[cols] = s, se
+    shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
     return PersonFit(shape, shape_err, tuple(results), names, left_out)
+
+
+def _final_terms(fitters: list, final: dict, cols: np.ndarray, n: int) -> list[_ViewTerms]:
+    """The views' terms at their final fits in the shape ``cols`` and each view's expression."""
+    out = []
+    for k, st in final.items():
+        setup = fitters[k].setup()
+        out.append(_ViewTerms(fitters[k], st, np.r_[cols, setup.free[setup.free >= setup.n_shape]], 1.0 / n))
+    return out
 
 
 def spread_views(results, n: int) -> list[int]:
