@@ -147,22 +147,24 @@ def _state(model) -> WorkerState:
     return state if state is not None else WorkerState(model)
 
 
-def columns(model, grouped: bool = False) -> list[str]:
-    """The dataset's columns, in order (without the ``input`` partition column); ``grouped``
-    (``BatchConfig.group``): and ``person``, the group whose shared shape a row holds (None: its own)."""
+def columns(model) -> list[str]:
+    """The dataset's columns, in order (without the ``input`` partition column)."""
     shape, animation = parameter_columns(model)
-    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS) + (["person"] if grouped else [])
+    return list(FACE_COLUMNS) + shape + animation + list(TAIL_COLUMNS)
 
 
 def arrow_schema(model, grouped: bool = False):
-    """The Arrow schema of every partition (the same types whatever a partition holds)."""
+    """The Arrow schema of every partition (the same types whatever a partition holds); ``grouped``
+    (``BatchConfig.group``): :func:`columns` and ``person``, the person whose shared shape a row
+    holds (None: its own)."""
     import pyarrow as pa
 
     types = {"chunk": pa.int32(), "row": pa.int32(), "source": pa.string(), "item": pa.string(),
              "line": pa.int64(), "frame": pa.int64(), "face": pa.int32(), "n_detected": pa.int32(),
              "e_flip": pa.int32(), "converged": pa.bool_(), "method": pa.string(), "warnings": pa.string(),
              "error": pa.string(), "person": pa.string()}
-    return pa.schema([(c, types.get(c, pa.float64())) for c in columns(model, grouped)])
+    names = columns(model) + (["person"] if grouped else [])
+    return pa.schema([(c, types.get(c, pa.float64())) for c in names])
 
 
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
