@@ -240,11 +240,15 @@ class Experiment:
         displacement of shape unit ``j``), scaled like ``λ_t``; methods with a prior only.
     hinge_weight : float, optional
         ``β`` of the ``normals-hinge`` prior (None: its default, 100).
+    untied_units : bool
+        Report the animation units as the procedure fitted them (the paper's reading), without
+        tying the units the scheme cannot tell apart (:mod:`candidefit.fit.ties`).
     """
 
     lambda_floor: float | None = None
     lambda_s: float = 0.0
     hinge_weight: float | None = None
+    untied_units: bool = False
 
     def validated(self) -> Experiment:
         """The settings as floats; InputError naming the first bad one."""
@@ -256,7 +260,7 @@ class Experiment:
             hinge = _in_range(hinge, "hinge_weight", _real_option(hinge, "hinge_weight") >= 0, "[0, inf)")
         lam_s = _in_range(self.lambda_s, "lambda_s", 0.0 <= _real_option(self.lambda_s, "lambda_s") <= LAMBDA_T_MAX,
                           f"[0, {LAMBDA_T_MAX:g}]")
-        return Experiment(floor, lam_s, hinge)
+        return Experiment(floor, lam_s, hinge, bool(self.untied_units))
 
 
 def _in_range(value, name: str, ok: bool, interval: str) -> float:

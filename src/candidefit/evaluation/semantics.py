@@ -1,0 +1,317 @@
+"""Whether the action units mean what their names say (issue 22): ``candidefit evaluate --data semantics``.
+
+Each unit with a geometric correlate in the landmarks (lid gap, mouth opening, brow to eye, …;
+:data:`UNIT_CORRELATES`) is compared with it by Spearman's correlation, within a person: on MUCT
+relative to each subject's mean over its images, on a video across its frames. The correlates
+are measured in the face's own frame (the landmarks mapped to the model's x, y by the fitted
+camera at the face) in units of the inter-ocular distance. Blinks (:func:`blink_response`): on
+the frames whose lid gap is below half its median, the eyes-closed reading must rise against
+the frames around. docs/research/unit_semantics.md has the tables and the method.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.fit.fitter import Fitter
+from candidefit.fit.options import Experiment
+from candidefit.fit.result import FitResult
+from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.ties import tie_animation, unit_ties
+from candidefit.model.candide import CandideModel
+
+__all__ = ["UNIT_CORRELATES", "NO_CORRELATE", "CLIPS", "face_points", "correlates", "missing_correlates",
+           "spearman", "muct_semantics", "video_semantics", "blink_response", "run_semantics",
+           "semantics_table", "write_semantics", "MIN_ABS_SPEARMAN"]
+
+#: The target of issue 22: every reported unit with a correlate has the expected sign and at least this |ρ|.
+MIN_ABS_SPEARMAN = 0.6
+#: The clips of ``../shared/videos``.
+CLIPS = ("single_face", "WolfgangLanger_Pexels")
+#: A blink: the lid gap below this fraction of its median over the clip.
+BLINK_FRACTION = 0.5
+
+# CANDIDE-3 vertices of the correlates (model x to the face's left, y up): the scheme's points at them
+_EYE = {"r": (53, 56), "l": (20, 23)}                  # eye corners (their mean: the eye centre)
+_UPPER_LID = {"r": (54, 98, 106), "l": (21, 97, 105)}
+_LOWER_LID = {"r": (55, 100, 108), "l": (22, 99, 107)}
+_BROW = {"r": {"i": (50, 51), "m": (49,), "o": (48,)}, "l": {"i": (17, 18), "m": (16,), "o": (15,)}}
+_CORNER = {"r": (64,), "l": (31,)}
+_LIP_TOP, _LIP_BOTTOM, _INNER_TOP, _INNER_BOTTOM, _NOSE_BASE = (7,), (8,), (87,), (40,), (6,)
+_NOSTRILS = ((112, 111), (59, 26), (76, 75))           # (right, left) wing pairs, the first the scheme has
+
+
+def _mean(pts: dict[int, np.ndarray], vertices: Sequence[int]) -> np.ndarray | None:
+    got = [pts[v] for v in vertices if v in pts]
+    return np.mean(got, axis=0) if got else None
+
+
+def _side(fn: Callable[[dict, str], float | None]) -> dict[str, Callable[[dict], float | None]]:
+    """``fn`` per side (``_l``, ``_r``) and averaged over both sides."""
+    def both(p):
+        v = [x for x in (fn(p, "l"), fn(p, "r")) if x is not None]
+        return float(np.mean(v)) if len(v) == 2 else None
+    return {"": both, "_l": lambda p: fn(p, "l"), "_r": lambda p: fn(p, "r")}
+
+
+def _dy(a: np.ndarray | None, b: np.ndarray | None) -> float | None:
+    return None if a is None or b is None else float(a[1] - b[1])
+
+
+def _lid_gap(p, s):
+    return _dy(_mean(p, _UPPER_LID[s]), _mean(p, _LOWER_LID[s]))
+
+
+def _brow(part: str):
+    return lambda p, s: _dy(_mean(p, _BROW[s][part]), _mean(p, _EYE[s]))
+
+
+def _corner_height(p, s):
+    mid = _mean(p, _LIP_TOP + _LIP_BOTTOM)
+    return _dy(_mean(p, _CORNER[s]), mid) if mid is not None and all(v in p for v in _LIP_TOP + _LIP_BOTTOM) else None
+
+
+def _corner_out(p, s):
+    c, n = _mean(p, _CORNER[s]), _mean(p, _NOSE_BASE)
+    return None if c is None or n is None else float((c[0] - n[0]) * (1 if s == "l" else -1))
+
+
+def _squeeze(p):
+    a, b = _mean(p, _BROW["l"]["i"]), _mean(p, _BROW["r"]["i"])
+    return None if a is None or b is None else float(a[0] - b[0])
+
+
+def _nose_width(p):
+    for r, left in _NOSTRILS:
+        if r in p and left in p:
+            return float(p[left][0] - p[r][0])
+    return None
+
+
+def _make_correlates() -> dict[str, Callable[[dict], float | None]]:
+    out: dict[str, Callable[[dict], float | None]] = {}
+    for name, fn in (("lid_gap", _lid_gap), ("inner_brow_to_eye", _brow("i")), ("mid_brow_to_eye", _brow("m")),
+                     ("outer_brow_to_eye", _brow("o")), ("lip_corner_height", _corner_height),
+                     ("lip_corner_out", _corner_out)):
+        out.update({name + k: f for k, f in _side(fn).items()})
+    out["brow_to_eye"] = lambda p: _dy(_mean(p, _BROW["l"]["i"] + _BROW["l"]["m"] + _BROW["r"]["i"]
+                                             + _BROW["r"]["m"]), _mean(p, _EYE["l"] + _EYE["r"]))
+    out["mouth_opening"] = lambda p: _dy(_mean(p, _INNER_TOP), _mean(p, _INNER_BOTTOM))
+    out["mouth_width"] = lambda p: _dy(*[None if x is None else x[::-1] for x in
+                                         (_mean(p, _CORNER["l"]), _mean(p, _CORNER["r"]))])
+    out["outer_lip_height"] = lambda p: _dy(_mean(p, _LIP_TOP), _mean(p, _LIP_BOTTOM))
+    out["upper_lip_to_nose"] = lambda p: _dy(_mean(p, _NOSE_BASE), _mean(p, _LIP_TOP))
+    out["lower_lip_to_nose"] = lambda p: _dy(_mean(p, _NOSE_BASE), _mean(p, _LIP_BOTTOM))
+    out["nose_to_eyes"] = lambda p: _dy(_mean(p, _EYE["l"] + _EYE["r"]), _mean(p, _NOSE_BASE))
+    out["brow_squeeze"] = _squeeze
+    out["nose_width"] = _nose_width
+    return out
+
+
+_CORRELATES = _make_correlates()
+
+#: Unit short id → (its correlate, the sign its name says): "Eyes closed" closes the lid gap (−).
+UNIT_CORRELATES: dict[str, tuple[str, int]] = {
+    "AUV0": ("upper_lip_to_nose", -1), "AUV11": ("mouth_opening", +1), "AUV2": ("mouth_width", +1),
+    "AUV3": ("brow_to_eye", -1), "AUV14": ("lip_corner_height", -1), "AUV5": ("outer_brow_to_eye", +1),
+    "AUV6": ("lid_gap", -1), "AUV7": ("lid_gap", -1), "AUV8": ("nose_to_eyes", -1),
+    "AUV9": ("outer_lip_height", -1), "AUV10": ("lid_gap", +1),
+    "FAP3": ("mouth_opening", +1), "FAP4": ("upper_lip_to_nose", +1), "FAP5": ("lower_lip_to_nose", -1),
+    "FAP6": ("lip_corner_out_l", +1), "FAP7": ("lip_corner_out_r", +1),
+    "FAP8": ("upper_lip_to_nose", +1), "FAP9": ("upper_lip_to_nose", +1),
+    "FAP10": ("lower_lip_to_nose", -1), "FAP11": ("lower_lip_to_nose", -1),
+    "FAP12": ("lip_corner_height_l", +1), "FAP13": ("lip_corner_height_r", +1),
+    "FAP19": ("lid_gap_l", -1), "FAP20": ("lid_gap_r", -1), "FAP21": ("lid_gap_l", -1), "FAP22": ("lid_gap_r", -1),
+    "FAP31": ("inner_brow_to_eye_l", +1), "FAP32": ("inner_brow_to_eye_r", +1),
+    "FAP33": ("mid_brow_to_eye_l", +1), "FAP34": ("mid_brow_to_eye_r", +1),
+    "FAP35": ("outer_brow_to_eye_l", +1), "FAP36": ("outer_brow_to_eye_r", +1),
+    "FAP37": ("brow_squeeze", -1), "FAP38": ("brow_squeeze", -1),
+    "FAP51": ("upper_lip_to_nose", +1), "FAP52": ("lower_lip_to_nose", -1),
+    "FAP53": ("lip_corner_out_l", +1), "FAP54": ("lip_corner_out_r", +1),
+    "FAP55": ("upper_lip_to_nose", +1), "FAP56": ("upper_lip_to_nose", +1),
+    "FAP57": ("lower_lip_to_nose", -1), "FAP58": ("lower_lip_to_nose", -1),
+    "FAP59": ("lip_corner_height_l", +1), "FAP60": ("lip_corner_height_r", +1),
+    "FAP61": ("nose_width", +1), "FAP62": ("nose_width", +1), "FAP63": ("nose_to_eyes", -1),
+}
+_DEPTH = "moves along the line of sight: 2D landmarks do not measure it"
+#: Units without a landmark correlate, with why.
+NO_CORRELATE: dict[str, str] = {
+    "FAP14": _DEPTH, "FAP16": _DEPTH, "FAP17": _DEPTH, "FAP27": _DEPTH, "FAP28": _DEPTH,
+    "FAP39": _DEPTH, "FAP40": _DEPTH,
+    "FAP15": "sideways jaw: the chin is a contour point, which slides with the head pose",
+    "FAP18": "chin depression: the chin is a contour point, which slides with the head pose",
+    **{f"FAP{k}": "eyeball rotation: no landmark scheme here marks the pupil at a CANDIDE-3 vertex"
+       for k in range(23, 27)},
+    "FAP29": "pupil dilation: no landmark on the pupil's rim", "FAP30": "pupil dilation: no landmark on the pupil's rim",
+    "FAP41": "cheek lift: no landmark on the cheeks", "FAP42": "cheek lift: no landmark on the cheeks",
+    "FAP64": "nose bend: its direction (left or right) is not fixed by the name",
+}
+
+
+def face_points(landmarks: np.ndarray, scheme: LandmarkScheme, result: FitResult) -> dict[int, np.ndarray]:
+    """CANDIDE-3 vertex → its landmark in the face's own frame (model x, y through the fitted
+    camera's local linear map at the face), in units of the inter-ocular distance; {} when the
+    scheme has no point at either eye's corners."""
+    lm = np.asarray(landmarks, dtype=float)
+    at = {int(v): lm[int(i)] for i, v in zip(scheme.point_indices, scheme.vertex_indices, strict=True)
+          if np.isfinite(lm[int(i)]).all()}
+    c = np.mean(result.mesh.v_hat, axis=0)
+    h = 1e-3 * float(np.ptp(result.mesh.v_hat[:, 1]))
+    steps = result.camera.project(np.array([c, c + [h, 0, 0], c + [0, h, 0]]))
+    J = (steps[1:] - steps[0]).T / h
+    if not np.isfinite(J).all() or abs(np.linalg.det(J)) < 1e-12:
+        return {}
+    inv = np.linalg.inv(J)
+    pts = {v: inv @ (p - steps[0]) for v, p in at.items()}
+    eyes = [_mean(pts, _EYE[s]) for s in "lr"]
+    if eyes[0] is None or eyes[1] is None:
+        return {}
+    iod = float(np.linalg.norm(eyes[0] - eyes[1]))
+    return {v: p / iod for v, p in pts.items()} if iod > 0 else {}
+
+
+def correlates(points: dict[int, np.ndarray]) -> dict[str, float]:
+    """Every correlate these points measure (:func:`face_points`), by name (the others left out).
+
+    >>> import numpy as np
+    >>> pts = {54: np.array([0.0, 0.1]), 55: np.array([0.0, -0.1]), 21: np.array([1.0, 0.12]),
+    ...        22: np.array([1.0, -0.1])}
+    >>> round(correlates(pts)["lid_gap"], 3)
+    0.21
+    """
+    out = {}
+    for name, fn in _CORRELATES.items():
+        v = fn(points)
+        if v is not None and math.isfinite(v):
+            out[name] = v
+    return out
+
+
+def missing_correlates(scheme: LandmarkScheme) -> dict[str, str]:
+    """The correlates ``scheme`` cannot measure, each with one line why.
+
+    >>> from candidefit.fit.schemes import LandmarkScheme
+    >>> s = LandmarkScheme("mouth", 2, [0, 1], [87, 40])
+    >>> missing_correlates(s)["lid_gap"]
+    'mouth has no landmark at the eye corners (no inter-ocular distance)'
+    """
+    have = {int(v): np.zeros(2) for v in scheme.vertex_indices}
+    if not all(any(v in have for v in _EYE[s]) for s in "lr"):
+        return {n: f"{scheme.name} has no landmark at the eye corners (no inter-ocular distance)"
+                for n in _CORRELATES}
+    got = correlates(have)
+    return {n: f"{scheme.name} has no landmark at the CANDIDE-3 vertices it needs" for n in _CORRELATES
+            if n not in got}
+
+
+def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
+    """Spearman's rank correlation of the finite pairs (None with fewer than 5 or a constant side).
+
+    >>> spearman([1, 2, 3, 4, 5], [2, 4, 5, 9, 10])
+    1.0
+    """
+    from scipy.stats import rankdata
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 5 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+        return None
+    return float(np.corrcoef(rankdata(x[ok]), rankdata(y[ok]))[0, 1])
+
+
+def _reported(model: CandideModel, scheme: LandmarkScheme, estimated: Sequence[int]) -> list[str]:
+    """The short ids of the units reported for ``scheme``: estimated and not tied into another (or a
+    named unit's opposite)."""
+    ties = unit_ties(model, scheme)
+    opposite = set(ties.opposite.values())
+    return [model.animation_unit_ids[j] for j in estimated if j not in ties.tied or j in opposite]
+
+
+def _unit_rows(model: CandideModel, units: np.ndarray, corr: list[dict], reported: list[str],
+               groups: np.ndarray | None = None) -> dict[str, dict]:
+    """``units.ID`` of the JSON: correlate, expected sign, Spearman (within ``groups``: centred on their means)."""
+    ids = model.animation_unit_ids
+    out: dict[str, dict] = {}
+    for uid in reported:
+        if uid in NO_CORRELATE or uid not in UNIT_CORRELATES:
+            out[uid] = {"correlate": None, "why": NO_CORRELATE.get(uid, "no landmark correlate defined")}
+            continue
+        name, sign = UNIT_CORRELATES[uid]
+        x = units[:, ids.index(uid)].astype(float)
+        y = np.array([c.get(name, math.nan) for c in corr])
+        if groups is not None:
+            x, y = _centred(x, groups), _centred(y, groups)
+        rho = spearman(x, y)
+        out[uid] = {"correlate": name, "expected_sign": sign, "spearman": rho, "frames": int(np.isfinite(y).sum()),
+                    "meets_target": rho is not None and rho * sign >= MIN_ABS_SPEARMAN}
+    return out
+
+
+def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    out = np.full_like(v, np.nan)
+    for g in np.unique(groups):
+        m = (groups == g) & np.isfinite(v)
+        if m.sum() >= 2:
+            out[m] = v[m] - v[m].mean()
+    return out
+
+
+def muct_semantics(model: CandideModel, faces: int | None = None,
+                   progress: Callable[[int, int | None], None] | None = None) -> dict:
+    """The units against their correlates on the MUCT faces, within each subject (its mean over its
+    images subtracted), before (``fitted``: the paper's reading) and after the ties (``reported``)."""
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
+
+    from candidefit.fit.fitter import Fitters
+
+    scheme = get_scheme("muct68", model)
+    data = read_muct(None, scheme, warn=lambda line: None)
+    chosen = data.faces[:faces] if faces is not None else data.faces
+    fitters, experiment = Fitters(model), Experiment(untied_units=True)
+    results, corr = [], []
+    for k, f in enumerate(chosen):
+        sub = f.scheme(scheme)
+        r = fitters.get(sub, experiment=experiment).fit(f.landmarks, MUCT_IMAGE_SIZE)
+        results.append(r)
+        corr.append(correlates(face_points(f.landmarks, sub, r)))
+        if progress is not None and k % 100 == 0:
+            progress(k, len(chosen))
+    subjects = np.array([f.info.subject for f in chosen])
+    ties = unit_ties(model, scheme)
+    raw = np.array([r.parameters.a for r in results])
+    tied = np.array([tie_animation(a, ties) for a in raw])
+    est = sorted(set().union(*(r.parameters.estimated_animation for r in results)))
+    all_ids = list(model.animation_unit_ids[j] for j in est)
+    return {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68",
+            "fitted": _unit_rows(model, raw, corr, all_ids, subjects),
+            "reported": _unit_rows(model, tied, corr, _reported(model, scheme, est), subjects),
+            "mse_px2": _mse_of_reported(model, scheme, results, tied)}
+
+
+def _mse_of_reported(model: CandideModel, scheme: LandmarkScheme, results: list[FitResult],
+                     tied: np.ndarray) -> dict:
+    """The fit's mean MSE at the feature points off the contour (where the contour slides) and that of
+    the reported parameters' mesh at the same camera, and the reported meshes with a folded triangle."""
+    from candidefit.fit.prior import e_flip
+
+    pair = {int(i): k for k, i in enumerate(scheme.point_indices) if not scheme.contour[k]}
+    mse: dict[str, list[float]] = {"fit": [], "reported": []}
+    folded = 0
+    for r, a in zip(results, tied, strict=True):
+        used = [(n, pair[int(i)]) for n, i in enumerate(r.mesh.landmark_indices) if int(i) in pair]
+        rows, ks = np.array([n for n, _ in used]), np.array([k for _, k in used])
+        t = scheme.edge_t[ks, None]
+        for key, aa in (("fit", r.parameters.a), ("reported", a)):
+            v = model.deform(r.parameters.s, aa)
+            X = (1 - t) * v[scheme.vertex_indices[ks]] + t * v[scheme.edge_vertices[ks]]
+            mse[key].append(float(np.mean(np.sum((r.camera.project(X) - r.mesh.landmarks[rows]) ** 2, axis=1))))
+        folded += int(e_flip(model.deform(r.parameters.s, a), model.v_bar, model.triangles) > 0)
+    return {"fit_inner_mean": float(np.mean(mse["fit"])), "reported_inner_mean": float(np.mean(mse["reported"])),
+            "faces_folded_reported": folded, "faces_folded_fit": sum(r.diagnostics.e_flip > 0 for r in results),
+            "faces": len(results)}
