@@ -40,8 +40,10 @@ def _digits(values) -> list[float]:
 def _fits(model, faces, method: str, contour: str) -> list[dict]:
     from candidefit.evaluation.bench import IMAGE_SIZE
     from candidefit.fit.fitter import Fitter
+    from candidefit.fit.options import Experiment
 
-    fitter = Fitter(model, "ibug68", method=method, contour=contour)
+    # the paper's procedure, every estimable unit (the digest predates the tied units of issue 22)
+    fitter = Fitter(model, "ibug68", method=method, contour=contour, experiment=Experiment(untied_units=True))
     out = []
     for x in faces:
         r = fitter.fit(x, image_size=IMAGE_SIZE)

@@ -10,7 +10,7 @@ from candidefit.errors import InputError
 from candidefit.fit import setup as fit_setup
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.options import METHODS, FitOptions
+from candidefit.fit.options import METHODS, Experiment, FitOptions
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import get_scheme
 from candidefit.fit.setup import prepare
@@ -339,8 +339,9 @@ def test_dlt_s_lambda_is_unchanged_by_the_restructuring(model, face):
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
     # the paper's prior (Eq. 9, λ_t = 10, no shape ridge): the default before the shape ridge
-    r = fit_landmarks(_landmarks(scheme, cam, v, noise=0.5, seed=0), scheme, model, image_size=SIZE,
-                      prior="normals", lambda_t=10.0)
+    # the paper's procedure, every estimable unit (the reference predates the tied units of issue 22)
+    r = Fitter(model, scheme, prior="normals", lambda_t=10.0, experiment=Experiment(untied_units=True)).fit(
+        _landmarks(scheme, cam, v, noise=0.5, seed=0), image_size=SIZE)
     assert r.method == "DLT-S-lambda" and r.diagnostics.iterations == 4 and r.diagnostics.e_flip == 0
     assert np.allclose(r.parameters.s, _REFERENCE_SHAPE, rtol=0, atol=1e-9)
     assert np.allclose(r.parameters.a, _REFERENCE_ANIMATION, rtol=0, atol=1e-9)
@@ -488,7 +489,10 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
     assert len(calls) == 1  # one setup for three fits
     r_fixed = fitter.fit(f, fixed_shape=results[0].parameters.s)
     fitter.fit(f, fixed_shape=results[0].parameters.s)
-    assert len(calls) == 2 and calls[1] == {"fix_shape": True}  # the fixed-shape setup, once
+    assert len(calls) == 2 and calls[1]["fix_shape"] is True  # the fixed-shape setup, once
+    # the units ibug68 cannot tell apart (AUV7, AUV10, FAP19, FAP20 into AUV6; FAP63 into AUV8) held at 0
+    assert calls[1]["excluded_a"] == tuple(model.animation_unit_index(u) for u in ("AUV7", "AUV10", "FAP19",
+                                                                                       "FAP20", "FAP63"))
     assert np.array_equal(r_fixed.parameters.s, results[0].parameters.s)
     # the same fit as the wrapper
     _same_result(results[0], fit_landmarks(f, scheme, model, method="DLT-S", lambda_t=5.0))

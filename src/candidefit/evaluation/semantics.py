@@ -23,7 +23,6 @@ from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
-from candidefit.fit.ties import tie_animation, unit_ties
 from candidefit.model.candide import CandideModel
 
 __all__ = ["UNIT_CORRELATES", "NO_CORRELATE", "CLIPS", "face_points", "correlates", "missing_correlates",
@@ -225,14 +224,6 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
     return float(np.corrcoef(rankdata(x[ok]), rankdata(y[ok]))[0, 1])
 
 
-def _reported(model: CandideModel, scheme: LandmarkScheme, estimated: Sequence[int]) -> list[str]:
-    """The short ids of the units reported for ``scheme``: estimated and not tied into another (or a
-    named unit's opposite)."""
-    ties = unit_ties(model, scheme)
-    opposite = set(ties.opposite.values())
-    return [model.animation_unit_ids[j] for j in estimated if j not in ties.tied or j in opposite]
-
-
 def _unit_rows(model: CandideModel, units: np.ndarray, corr: list[dict], reported: list[str],
                groups: np.ndarray | None = None) -> dict[str, dict]:
     """``units.ID`` of the JSON: correlate, expected sign, Spearman (within ``groups``: centred on their means)."""
@@ -262,56 +253,116 @@ def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
     return out
 
 
+def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool, progress) -> list[FitResult]:
+    """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or as reported."""
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE
+    from candidefit.fit.fitter import Fitters
+
+    fitters, experiment = Fitters(model), Experiment(untied_units=untied)
+    out = []
+    for k, f in enumerate(faces):
+        out.append(fitters.get(f.scheme(scheme), experiment=experiment).fit(f.landmarks, MUCT_IMAGE_SIZE))
+        if progress is not None and k % 50 == 0:
+            progress(k + (0 if untied else len(faces)), 2 * len(faces))
+    return out
+
+
+def _fit_figures(results: list[FitResult]) -> dict:
+    return {"mean_mse_px2": float(np.mean([r.diagnostics.mse_px2 for r in results])),
+            "fold_free_pct": 100.0 * float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
+
+
 def muct_semantics(model: CandideModel, faces: int | None = None,
                    progress: Callable[[int, int | None], None] | None = None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
-    images subtracted), before (``fitted``: the paper's reading) and after the ties (``reported``)."""
-    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
-
-    from candidefit.fit.fitter import Fitters
+    images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``)."""
+    from candidefit.evaluation.muct_data import read_muct
 
     scheme = get_scheme("muct68", model)
     data = read_muct(None, scheme, warn=lambda line: None)
     chosen = data.faces[:faces] if faces is not None else data.faces
-    fitters, experiment = Fitters(model), Experiment(untied_units=True)
-    results, corr = [], []
-    for k, f in enumerate(chosen):
-        sub = f.scheme(scheme)
-        r = fitters.get(sub, experiment=experiment).fit(f.landmarks, MUCT_IMAGE_SIZE)
-        results.append(r)
-        corr.append(correlates(face_points(f.landmarks, sub, r)))
-        if progress is not None and k % 100 == 0:
-            progress(k, len(chosen))
     subjects = np.array([f.info.subject for f in chosen])
-    ties = unit_ties(model, scheme)
-    raw = np.array([r.parameters.a for r in results])
-    tied = np.array([tie_animation(a, ties) for a in raw])
-    est = sorted(set().union(*(r.parameters.estimated_animation for r in results)))
-    all_ids = list(model.animation_unit_ids[j] for j in est)
-    return {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68",
-            "fitted": _unit_rows(model, raw, corr, all_ids, subjects),
-            "reported": _unit_rows(model, tied, corr, _reported(model, scheme, est), subjects),
-            "mse_px2": _mse_of_reported(model, scheme, results, tied)}
+    out: dict = {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68"}
+    for key, untied in (("fitted", True), ("reported", False)):
+        results = _muct_fits(model, chosen, scheme, untied, progress)
+        corr = [correlates(face_points(f.landmarks, f.scheme(scheme), r)) for f, r in zip(chosen, results, strict=True)]
+        est = sorted(set().union(*(r.parameters.estimated_animation for r in results)))
+        out[key] = _unit_rows(model, np.array([r.parameters.a for r in results]), corr,
+                              [model.animation_unit_ids[j] for j in est], subjects)
+        out[key + "_fit"] = _fit_figures(results)
+    return out
 
 
-def _mse_of_reported(model: CandideModel, scheme: LandmarkScheme, results: list[FitResult],
-                     tied: np.ndarray) -> dict:
-    """The fit's mean MSE at the feature points off the contour (where the contour slides) and that of
-    the reported parameters' mesh at the same camera, and the reported meshes with a folded triangle."""
-    from candidefit.fit.prior import e_flip
+def _clip_rows(clip: str, detector: str, model: CandideModel) -> list:
+    """``(landmarks, result)`` of every frame of ``clip`` tracked with ``detector`` (None: no face)."""
+    from candidefit.photo.detectors import make_detector
+    from candidefit.photo.tracking import TrackOptions, track_video
+    from candidefit.util.paths import shared_dir
 
-    pair = {int(i): k for k, i in enumerate(scheme.point_indices) if not scheme.contour[k]}
-    mse: dict[str, list[float]] = {"fit": [], "reported": []}
-    folded = 0
-    for r, a in zip(results, tied, strict=True):
-        used = [(n, pair[int(i)]) for n, i in enumerate(r.mesh.landmark_indices) if int(i) in pair]
-        rows, ks = np.array([n for n, _ in used]), np.array([k for _, k in used])
-        t = scheme.edge_t[ks, None]
-        for key, aa in (("fit", r.parameters.a), ("reported", a)):
-            v = model.deform(r.parameters.s, aa)
-            X = (1 - t) * v[scheme.vertex_indices[ks]] + t * v[scheme.edge_vertices[ks]]
-            mse[key].append(float(np.mean(np.sum((r.camera.project(X) - r.mesh.landmarks[rows]) ** 2, axis=1))))
-        folded += int(e_flip(model.deform(r.parameters.s, a), model.v_bar, model.triangles) > 0)
-    return {"fit_inner_mean": float(np.mean(mse["fit"])), "reported_inner_mean": float(np.mean(mse["reported"])),
-            "faces_folded_reported": folded, "faces_folded_fit": sum(r.diagnostics.e_flip > 0 for r in results),
-            "faces": len(results)}
+    rows: list = []
+    with tempfile.TemporaryDirectory() as tmp:
+        track_video(shared_dir() / "videos" / f"{clip}.mp4", make_detector(detector, tracking=True), tmp,
+                    model=model, track=TrackOptions(write_video=False),
+                    on_frame=lambda i, face: rows.append(None if face is None else (face.landmarks, face.result)))
+    return rows
+
+
+def blink_response(lid_gap: np.ndarray, closed: np.ndarray, window: int = 5) -> dict:
+    """The eyes-closed reading ``closed`` on the blink frames (``lid_gap`` below half its median) against
+    the frames around each blink (the median of the non-blink frames within ``window`` frames): the
+    blink frames where it rose, and the lag of its peak behind the lid gap's minimum (frames).
+
+    >>> import numpy as np
+    >>> gap = np.array([1.0, 1, 1, 0.3, 0.2, 1, 1, 1])
+    >>> blink_response(gap, -gap)["raised"]
+    2
+    """
+    gap, closed = np.asarray(lid_gap, dtype=float), np.asarray(closed, dtype=float)
+    blink = gap < BLINK_FRACTION * np.nanmedian(gap)
+    raised, lags, runs = 0, [], []
+    idx = np.flatnonzero(blink)
+    for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []:
+        lo, hi = max(run[0] - window, 0), min(run[-1] + window + 1, gap.size)
+        around = [k for k in range(lo, hi) if not blink[k] and np.isfinite(closed[k])]
+        ref = float(np.median(closed[around])) if around else math.nan
+        raised += int(np.sum(closed[run] > ref))
+        near = np.arange(max(run[0] - 2, 0), min(run[-1] + 3, gap.size))
+        lags.append(int(near[np.nanargmax(closed[near])] - run[np.nanargmin(gap[run])]))
+        runs.append([int(run[0]), int(run[-1])])
+    n = int(blink.sum())
+    return {"blink_frames": n, "raised": raised, "raised_pct": 100.0 * raised / n if n else None,
+            "blinks": runs, "peak_lag_frames": lags, "max_abs_lag": max(map(abs, lags), default=None)}
+
+
+def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
+    """The units against their correlates across the frames of one tracked clip, and its blinks."""
+    scheme = get_scheme(scheme_name, model)
+    found = [(lm, r) for lm, r in (x for x in rows if x is not None)]
+    corr = [correlates(face_points(lm, scheme, r)) for lm, r in found]
+    units = np.array([r.parameters.a for _, r in found])
+    est = sorted(set().union(*(r.parameters.estimated_animation for _, r in found)))
+    reported = [model.animation_unit_ids[j] for j in est]
+    gap = np.array([c.get("lid_gap", math.nan) for c in corr])
+    closed = units[:, model.animation_unit_ids.index("AUV6")]
+    return {"frames": len(rows), "with_face": len(found), "scheme": scheme_name,
+            "units": _unit_rows(model, units, corr, reported),
+            "blinks": blink_response(gap, closed)}
+
+
+def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS, detectors: Sequence[str] = ("dlib", "mediapipe"),
+                    warn: Callable[[str], None] | None = None) -> dict:
+    """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning, left out)."""
+    from candidefit.errors import InputError
+    from candidefit.photo.detectors import detector_scheme
+
+    out: dict = {}
+    for det in detectors:
+        for clip in clips:
+            try:
+                rows = _clip_rows(clip, det, model)
+            except InputError as exc:
+                if warn is not None:
+                    warn(f"{clip} with {det} left out: {exc}")
+                continue
+            out[f"{clip}/{det}"] = clip_semantics(rows, model, detector_scheme(det))
+    return out

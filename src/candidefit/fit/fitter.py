@@ -23,7 +23,7 @@ from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
-from candidefit.fit.ties import UnitTies, tie_animation, unit_ties
+from candidefit.fit.ties import unit_ties
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -206,13 +206,15 @@ SETUP_CACHE_SIZE = 8
 
 @functools.lru_cache(maxsize=SETUP_CACHE_SIZE)
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
-                          fix_shape: bool) -> _Prepared:
+                          fix_shape: bool, tied: bool = True) -> _Prepared:
     """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
     (:class:`_Prepared`), cached for the :data:`SETUP_CACHE_SIZE` most recently used arguments
     (keyed by content: model and scheme by ``fingerprint``, the frozen options by their fields;
-    all of it immutable, so a shared one fits as a fresh one).
+    all of it immutable, so a shared one fits as a fresh one); ``tied``: the units the scheme
+    cannot tell apart are held at 0, their motion fitted by their named unit (:mod:`candidefit.fit.ties`).
     """
-    return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape))
+    excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
+    return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
 
 
 @functools.lru_cache(maxsize=1)
@@ -262,9 +264,10 @@ class Fitter:
         self.scheme = scheme
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
-        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False)}
-        self.method = self._prepared[False].setup.method
         self.experiment = (experiment or Experiment()).validated()
+        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False,
+                                                                              not self.experiment.untied_units)}
+        self.method = self._prepared[False].setup.method
         self.term = self._prepared[False].setup.prior.term(self.options.prior,
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
@@ -289,7 +292,7 @@ class Fitter:
         prep = self._prepared.get(fixed_shape)
         if prep is None:
             prep = self._prepared[fixed_shape] = shared_precomputation(self.model, self.scheme, self.options,
-                                                                       fixed_shape)
+                                                                       fixed_shape, not self.experiment.untied_units)
         return prep
 
     # ------------------------------------------------------------------------------------------
@@ -302,7 +305,7 @@ class Fitter:
         prep, posed = self._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
             outcome = self._solve(posed, t_start)
-        return prep.result(posed.problem.f, outcome.image_size, outcome, not self.experiment.untied_units)
+        return prep.result(posed.problem.f, outcome.image_size, outcome)
 
     def start_workers(self, jobs: int) -> WorkerPool:
         """Start ``jobs`` worker processes held for :meth:`fit_many` until :meth:`close` (a context
@@ -387,7 +390,7 @@ class Fitter:
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
                     f = _real_array(items[i][0], "landmarks")[prep.point_indices]
-                    results[i] = prep.result(f, outcome.image_size, outcome, not self.experiment.untied_units)
+                    results[i] = prep.result(f, outcome.image_size, outcome)
         if bad:
             raise bad[min(bad)]
         return results
@@ -595,7 +598,6 @@ class _Prepared:
     focal_length: float | None
     parameter_fields: dict
     options: FitOptions | None = None
-    ties: UnitTies | None = None
 
     @classmethod
     def of(cls, model: CandideModel, options: FitOptions, setup: FitSetup) -> _Prepared:
@@ -624,11 +626,10 @@ class _Prepared:
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
         return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
                    options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, fields, options, unit_ties(model, setup.scheme))
+                   options.focal_length, fields, options)
 
-    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome, tied: bool = True) -> FitResult:
-        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``
-        (``tied``: the units the scheme cannot tell apart reported in their named unit, :mod:`~candidefit.fit.ties`).
+    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
+        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
 
         Parameters
         ----------
@@ -636,8 +637,7 @@ class _Prepared:
             The feature points used (``landmarks[point_indices]``).
         """
         ks, p, mse = self.setup.n_shape, out.p, out.mse
-        a = tie_animation(p[ks:], self.ties) if tied and self.ties is not None else p[ks:].copy()
-        parameters = FitParameters(p[:ks].copy(), a, **self.parameter_fields)
+        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields)
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
@@ -645,7 +645,7 @@ class _Prepared:
             lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.lambda_c,
             contour=self.contour)
         model = self.model
-        v_hat = model.deform(p[:ks], a)  # Eq. 1
+        v_hat = model.deform(p[:ks], p[ks:])  # Eq. 1
         mesh = FitMesh(v_hat=v_hat, triangles=model.triangles,
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy(), rigid_points=self.rigid_points(p[:ks]))

@@ -98,10 +98,10 @@ class FitSetup:
 
 
 def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
-            fix_shape: bool = False) -> FitSetup:
+            fix_shape: bool = False, excluded_a: tuple[int, ...] = ()) -> FitSetup:
     """Precompute the :class:`FitSetup` of a model, scheme and the options' method, subsets and
-    contour (``fix_shape``: the shape held); InputError naming the model file when the scheme
-    needs a vertex it lacks.
+    contour (``fix_shape``: the shape held; ``excluded_a``: animation units held at 0); InputError
+    naming the model file when the scheme needs a vertex it lacks.
     """
     method = get_method(options.method)
     check_scheme_vertices(scheme, model)
@@ -114,6 +114,8 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     allowed_a = None
     if method.action_units == "a6":
         allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
+    elif excluded_a:
+        allowed_a = [j for j in range(model.n_animation_units) if j not in excluded_a]
     # subsets from the fixed correspondence (contour points included at their nominal vertices)
     sh = split_parameters(model.S, vi, model.shape_unit_names, options.lambda_c,
                           M_I=scheme.pair_rows(model.S))

@@ -3,21 +3,22 @@
 Several of CANDIDE-3's 65 action units move the feature points of a scheme nearly the same way
 (AUV6 Eyes closed, AUV7 Lid tightener, −AUV10 Upper lid raiser and FAP 19 + FAP 20 at iBUG's lid
 points: column correlation ≥ 0.95), so the fit splits one motion among them arbitrarily.
-:func:`unit_ties` finds them from the columns of ``A`` at the scheme's feature points;
-:func:`tie_animation` reports each group's motion in its named unit and the tied units as 0.
+:func:`unit_ties` finds them from the columns of ``A`` at the scheme's feature points; the
+:class:`~candidefit.fit.fitter.Fitter` holds the tied units at 0, so that the named unit carries
+the motion (``Experiment(untied_units=True)``: the paper's procedure, every estimable unit).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
-from candidefit.fit.schemes import LandmarkScheme
+from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.model.candide import CandideModel
 
-__all__ = ["TIE_CORRELATION", "UnitTies", "unit_ties", "tie_animation"]
+__all__ = ["TIE_CORRELATION", "UnitTies", "unit_ties"]
 
 #: Units whose columns of ``A`` at the feature points (x, y of the points off the contour)
 #: correlate at least this much (alone, or a left/right pair summed) are one motion for the scheme.
@@ -27,17 +28,12 @@ _SIDES = (("_l_", "_r_"), ("_lm", "_rm"))
 
 @dataclass(frozen=True)
 class UnitTies:
-    """The ties of one model and scheme: ``tied[j] = (n, c)``: animation unit ``j`` is reported in
-    unit ``n`` (its column correlation ``c`` with ``n``'s, of the pair's sum for a left/right
-    pair); ``weights[j]``: how much of ``n`` a unit ``j`` moves (``b_n·b_j / b_n·b_n``);
-    ``opposite[n] = o``: the tied unit (an AUV, anti-correlated) that reports ``n``'s motion below 0
-    (AUV10 Upper lid raiser for AUV6 Eyes closed: a lid opened past neutral is raised, not "closed" < 0).
-    """
+    """The ties of one model and scheme: ``tied[j] = (n, c)``: animation unit ``j`` is held at 0
+    and its motion fitted by unit ``n`` (``c``: their columns' correlation, of the pair's sum for
+    a left/right pair)."""
 
     scheme: str
     tied: dict[int, tuple[int, float]]
-    weights: dict[int, float]
-    opposite: dict[int, int] = field(default_factory=dict)
 
     def groups(self) -> dict[int, tuple[int, ...]]:
         """Named unit → the units tied into it."""
@@ -73,6 +69,9 @@ def _cos(u: np.ndarray, v: np.ndarray) -> float:
 
 @lru_cache(maxsize=16)
 def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
+    check_scheme_vertices(scheme, model)
+    if set(model.used_vertices) <= set(scheme.vertex_indices.tolist()):
+        return UnitTies(scheme.name, {})  # every vertex seen (synthetic faces): the camera tells them apart
     B = _columns(model, scheme)
     names = model.animation_unit_names
     live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max()), 1e-300)
@@ -87,13 +86,12 @@ def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
             tied[j] = (best[1], best[0])
         else:
             kept.append(j)
-    weights = {j: float(B[:, n] @ B[:, j] / (B[:, n] @ B[:, n])) for j, (n, _) in tied.items()}
-    opposite = {n: j for j, (n, c) in tied.items() if c < 0 and model.animation_unit_ids[j].startswith("AUV")}
-    return UnitTies(scheme.name, tied, weights, opposite)
+    return UnitTies(scheme.name, tied)
 
 
 def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
-    """The units of ``model`` that ``scheme``'s feature points cannot tell apart (see :class:`UnitTies`).
+    """The units of ``model`` that ``scheme``'s feature points cannot tell apart (see :class:`UnitTies`);
+    none for a scheme with every used vertex (synthetic faces: a noise-free fit recovers every unit).
 
     >>> from candidefit.model.lookup import load_model
     >>> from candidefit.fit.schemes import ibug68
@@ -103,24 +101,3 @@ def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
     ['AUV10', 'AUV7', 'FAP19', 'FAP20']
     """
     return _ties(model, scheme)
-
-
-def tie_animation(a: np.ndarray, ties: UnitTies) -> np.ndarray:
-    """``a`` as reported: each tied unit's motion added to its named unit (projected on its column),
-    the tied unit 0; a named unit's motion below 0 reported in its opposite unit instead (Eq. 1's
-    mesh then moves the feature points as the fit did, up to the tied columns' differences).
-
-    >>> import numpy as np
-    >>> tie_animation(np.array([0.1, 0.2, 0.3]), UnitTies("x", {2: (0, -0.95)}, {2: -0.5}, {0: 2}))
-    array([0. , 0.2, 0.1])
-    >>> tie_animation(np.array([0.1, 0.2, 0.3]), UnitTies("x", {2: (0, -0.95)}, {2: -0.5}, {}))
-    array([-0.05,  0.2 ,  0.  ])
-    """
-    out = np.array(a, dtype=float, copy=True)
-    for j, (n, _) in ties.tied.items():
-        out[n] += ties.weights[j] * out[j]
-        out[j] = 0.0
-    for n, o in ties.opposite.items():
-        if out[n] < 0:
-            out[o], out[n] = out[n] / ties.weights[o], 0.0
-    return out
