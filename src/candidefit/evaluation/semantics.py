@@ -212,7 +212,7 @@ def missing_correlates(scheme: LandmarkScheme) -> dict[str, str]:
 def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
     """Spearman's rank correlation of the finite pairs (None with fewer than 5 or a constant side).
 
-    >>> spearman([1, 2, 3, 4, 5], [2, 4, 5, 9, 10])
+    >>> round(spearman([1, 2, 3, 4, 5], [2, 4, 5, 9, 10]), 6)
     1.0
     """
     from scipy.stats import rankdata
@@ -307,31 +307,60 @@ def _clip_rows(clip: str, detector: str, model: CandideModel) -> list:
     return rows
 
 
+def _episodes(blink: np.ndarray, bridge: int = 2) -> list[tuple[int, int]]:
+    """The runs of blink frames, runs less than ``bridge`` + 1 frames apart merged: ``(first, last)``."""
+    idx = np.flatnonzero(blink)
+    out: list[list[int]] = []
+    for k in map(int, idx):
+        if out and k - out[-1][1] <= bridge + 1:
+            out[-1][1] = k
+        else:
+            out.append([k, k])
+    return [(a, b) for a, b in out]
+
+
+def _lag(gap: np.ndarray, closed: np.ndarray, lo: int, hi: int, max_lag: int = 3) -> int | None:
+    """The shift (frames) by which ``closed`` best follows −``gap`` on frames ``lo..hi`` (> 0: behind)."""
+    best, lag = -math.inf, None
+    for k in range(-max_lag, max_lag + 1):
+        t = np.arange(max(lo, -k, 0), min(hi, gap.size - 1 - k, gap.size - 1) + 1)
+        ok = np.isfinite(gap[t]) & np.isfinite(closed[t + k])
+        if ok.sum() >= 3 and np.ptp(gap[t][ok]) > 0 and np.ptp(closed[t + k][ok]) > 0:
+            c = float(np.corrcoef(-gap[t][ok], closed[t + k][ok])[0, 1])
+            if c > best:
+                best, lag = c, k
+    return lag
+
+
 def blink_response(lid_gap: np.ndarray, closed: np.ndarray, window: int = 5) -> dict:
-    """The eyes-closed reading ``closed`` on the blink frames (``lid_gap`` below half its median) against
-    the frames around each blink (the median of the non-blink frames within ``window`` frames): the
-    blink frames where it rose, and the lag of its peak behind the lid gap's minimum (frames).
+    """The eyes-closed reading ``closed`` on the blink frames (``lid_gap`` below half its median)
+    against its neighbours: the median of up to ``window`` non-blink frames before and after each
+    episode (blink runs at most 2 frames apart); the blink frames where it rose, and the lag
+    (frames) by which it follows the lid gap around each episode (cross-correlation, ±3 frames).
 
     >>> import numpy as np
     >>> gap = np.array([1.0, 1, 1, 0.3, 0.2, 1, 1, 1])
-    >>> blink_response(gap, -gap)["raised"]
-    2
+    >>> r = blink_response(gap, -gap)
+    >>> r["raised"], r["lags"]
+    (2, [0])
     """
     gap, closed = np.asarray(lid_gap, dtype=float), np.asarray(closed, dtype=float)
     blink = gap < BLINK_FRACTION * np.nanmedian(gap)
-    raised, lags, runs = 0, [], []
-    idx = np.flatnonzero(blink)
-    for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []:
-        lo, hi = max(run[0] - window, 0), min(run[-1] + window + 1, gap.size)
-        around = [k for k in range(lo, hi) if not blink[k] and np.isfinite(closed[k])]
-        ref = float(np.median(closed[around])) if around else math.nan
-        raised += int(np.sum(closed[run] > ref))
-        near = np.arange(max(run[0] - 2, 0), min(run[-1] + 3, gap.size))
-        lags.append(int(near[np.nanargmax(closed[near])] - run[np.nanargmin(gap[run])]))
-        runs.append([int(run[0]), int(run[-1])])
+    raised, lags = 0, []
+    episodes = _episodes(blink)
+    for a, b in episodes:
+        before = [k for k in range(a - 1, max(a - 1 - window, -1), -1) if not blink[k]]
+        after = [k for k in range(b + 1, min(b + 1 + window, gap.size)) if not blink[k]]
+        ref = closed[before + after]
+        ref = ref[np.isfinite(ref)]
+        run = [k for k in range(a, b + 1) if blink[k]]
+        if ref.size:
+            raised += int(np.sum(closed[run] > np.median(ref)))
+        lags.append(_lag(gap, closed, a - window, b + window))
     n = int(blink.sum())
+    known = [abs(x) for x in lags if x is not None]
     return {"blink_frames": n, "raised": raised, "raised_pct": 100.0 * raised / n if n else None,
-            "blinks": runs, "peak_lag_frames": lags, "max_abs_lag": max(map(abs, lags), default=None)}
+            "episodes": [list(e) for e in episodes], "lags": lags, "max_abs_lag": max(known, default=None)}
 
 
 def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
