@@ -122,8 +122,9 @@ def _check_output(output: Path) -> None:
 @output_kept_only_if_written
 def evaluate(
     data: str = typer.Option("synthetic", "--data", help="synthetic (ground truth), real (photos: .pts "
-                             "annotations and dlib-detected faces), muct (the paper's data set) or aflw2000 "
-                             "(head pose against AFLW2000-3D's ground truth, beside eos and solvePnP)."),
+                             "annotations and dlib-detected faces), muct (the paper's data set), aflw2000 "
+                             "(head pose against AFLW2000-3D's ground truth, beside eos and solvePnP) or semantics "
+                             "(the units against their landmark correlates on MUCT and the videos, and the blinks)."),
     aflw: Path | None = typer.Option(None, "--aflw", help="AFLW2000-3D folder (default ../shared/aflw2000); "
                                         "with --data aflw2000."),
     muct: Path | None = typer.Option(None, "--muct", help="MUCT landmark CSV (default "
@@ -168,8 +169,13 @@ def evaluate(
     from candidefit.evaluation.synthetic import SyntheticConfig
     from candidefit.model.lookup import load_model
 
+    if data == "semantics":
+        from candidefit.cli.semantics import evaluate_semantics
+
+        evaluate_semantics(faces, output, json_out, model, _command_line())
+        return
     if data not in DATA_KINDS + ("aflw2000",):
-        raise InputError(f"data must be synthetic, real, muct or aflw2000, got {data!r}", param="data")
+        raise InputError(f"data must be synthetic, real, muct, aflw2000 or semantics, got {data!r}", param="data")
     if data == "aflw2000" and not prior_study:
         _aflw(aflw, landmarks, faces, variants, jobs, output, json_out, model, photos=not no_detect)
         return

@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections import defaultdict
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
@@ -147,8 +146,8 @@ NO_CORRELATE: dict[str, str] = {
     "FAP18": "chin depression: the chin is a contour point, which slides with the head pose",
     **{f"FAP{k}": "eyeball rotation: no landmark scheme here marks the pupil at a CANDIDE-3 vertex"
        for k in range(23, 27)},
-    "FAP29": "pupil dilation: no landmark on the pupil's rim", "FAP30": "pupil dilation: no landmark on the pupil's rim",
-    "FAP41": "cheek lift: no landmark on the cheeks", "FAP42": "cheek lift: no landmark on the cheeks",
+    **{f"FAP{k}": "pupil dilation: no landmark on the pupil's rim" for k in (29, 30)},
+    **{f"FAP{k}": "cheek lift: no landmark on the cheeks" for k in (41, 42)},
     "FAP64": "nose bend: its direction (left or right) is not fixed by the name",
 }
 
@@ -209,7 +208,7 @@ def missing_correlates(scheme: LandmarkScheme) -> dict[str, str]:
             if n not in got}
 
 
-def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
+def spearman(x: ArrayLike, y: ArrayLike) -> float | None:
     """Spearman's rank correlation of the finite pairs (None with fewer than 5 or a constant side).
 
     >>> round(spearman([1, 2, 3, 4, 5], [2, 4, 5, 9, 10]), 6)
@@ -217,11 +216,11 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
     """
     from scipy.stats import rankdata
 
-    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 5 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+    u, v = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(u) & np.isfinite(v)
+    if ok.sum() < 5 or np.ptp(u[ok]) == 0 or np.ptp(v[ok]) == 0:
         return None
-    return float(np.corrcoef(rankdata(x[ok]), rankdata(y[ok]))[0, 1])
+    return float(np.corrcoef(rankdata(u[ok]), rankdata(v[ok]))[0, 1])
 
 
 def _unit_rows(model: CandideModel, units: np.ndarray, corr: list[dict], reported: list[str],
@@ -293,7 +292,7 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
     return out
 
 
-def _clip_rows(clip: str, detector: str, model: CandideModel) -> list:
+def _clip_rows(clip: str, detector: str, model: CandideModel, **fit_kwargs) -> list:
     """``(landmarks, result)`` of every frame of ``clip`` tracked with ``detector`` (None: no face)."""
     from candidefit.photo.detectors import make_detector
     from candidefit.photo.tracking import TrackOptions, track_video
@@ -302,7 +301,7 @@ def _clip_rows(clip: str, detector: str, model: CandideModel) -> list:
     rows: list = []
     with tempfile.TemporaryDirectory() as tmp:
         track_video(shared_dir() / "videos" / f"{clip}.mp4", make_detector(detector, tracking=True), tmp,
-                    model=model, track=TrackOptions(write_video=False),
+                    model=model, track=TrackOptions(write_video=False), **fit_kwargs,
                     on_frame=lambda i, face: rows.append(None if face is None else (face.landmarks, face.result)))
     return rows
 
@@ -378,7 +377,8 @@ def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
             "blinks": blink_response(gap, closed)}
 
 
-def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS, detectors: Sequence[str] = ("dlib", "mediapipe"),
+def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
+                    detectors: Sequence[str] = ("dlib", "mediapipe"),
                     warn: Callable[[str], None] | None = None) -> dict:
     """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning, left out)."""
     from candidefit.errors import InputError
@@ -395,3 +395,93 @@ def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS, detectors
                 continue
             out[f"{clip}/{det}"] = clip_semantics(rows, model, detector_scheme(det))
     return out
+
+
+def _by_unit(sets: dict[str, dict]) -> dict[str, dict]:
+    """``units.ID`` of the summary: the correlate, its expected sign and the Spearman ρ per data set."""
+    out: dict[str, dict] = {}
+    for name, rows in sets.items():
+        for uid, row in rows.items():
+            u = out.setdefault(uid, {"correlate": row.get("correlate"), "expected_sign": row.get("expected_sign"),
+                                     "spearman": {}, "meets_target": {}})
+            if row.get("correlate") is None:
+                u["why"] = row["why"]
+                continue
+            u["spearman"][name] = row["spearman"]
+            u["meets_target"][name] = row["meets_target"]
+    return out
+
+
+def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence[str] = CLIPS,
+                  detectors: Sequence[str] = ("dlib", "mediapipe"), warn: Callable[[str], None] | None = None,
+                  progress: Callable[[int, int | None], None] | None = None) -> dict:
+    """``evaluate --data semantics``: :func:`muct_semantics` (``faces``: the first N), :func:`video_semantics`,
+    the per-unit table ``units`` (reported units), the ties of each scheme and the units without a correlate."""
+    import time
+
+    from candidefit.fit.ties import unit_ties
+
+    t0 = time.perf_counter()
+    muct = muct_semantics(model, faces, progress)
+    videos = video_semantics(model, clips, detectors, warn)
+    sets = {"muct": muct["reported"], **{k: v["units"] for k, v in videos.items()}}
+    ties = {}
+    for name in ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478"):
+        t = unit_ties(model, get_scheme(name, model))
+        ids = model.animation_unit_ids
+        ties[name] = {ids[n]: [{"unit": ids[j], "correlation": round(t.tied[j][1], 3)} for j in js]
+                      for n, js in t.groups().items()}
+    return {"units": _by_unit(sets), "muct": muct, "videos": videos, "ties": ties, "no_correlate": NO_CORRELATE,
+            "aflw2000": "left out: one photo per person, so there is no within-person reference",
+            "target_abs_spearman": MIN_ABS_SPEARMAN, "wall_time_s": time.perf_counter() - t0}
+
+
+def _num(v, fmt: str = "+.2f") -> str:
+    return "–" if v is None else format(v, fmt)
+
+
+def semantics_table(summary: dict) -> str:
+    """The Markdown tables of :func:`run_semantics`: ρ per unit and data set (``*``: right sign and
+    |ρ| ≥ 0.6; MUCT beside the paper's procedure), the blinks, the ties and the units without a correlate."""
+    sets = ["muct"] + list(summary["videos"])
+    fitted = summary["muct"]["fitted"]
+    lines = ["| unit | correlate | sign | " + " | ".join(sets) + " | MUCT, paper's fit |",
+             "|" + " --- |" * (len(sets) + 4)]
+    for uid, u in summary["units"].items():
+        if u["correlate"] is None:
+            continue
+        cells = [_num(u["spearman"].get(s)) + ("*" if u["meets_target"].get(s) else "") for s in sets]
+        f = fitted.get(uid, {}).get("spearman")
+        lines.append(f"| {uid} | {u['correlate']} | {'+' if u['expected_sign'] > 0 else '−'} | "
+                     + " | ".join(cells) + f" | {_num(f)} |")
+    lines += ["", "| clip / detector | blink frames | raised | % | lags (frames) |", "| --- | --- | --- | --- | --- |"]
+    for k, v in summary["videos"].items():
+        b = v["blinks"]
+        lines.append(f"| {k} | {b['blink_frames']} | {b['raised']} | {_num(b['raised_pct'], '.1f')} | "
+                     f"{', '.join('–' if x is None else str(x) for x in b['lags'])} |")
+    m = summary["muct"]
+    paper, rep = m["fitted_fit"], m["reported_fit"]
+    lines += ["", f"MUCT ({m['faces']} faces, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
+              f"(paper's fit) → {rep['mean_mse_px2']:.3f} (reported), fold-free {paper['fold_free_pct']:.2f}% → "
+              f"{rep['fold_free_pct']:.2f}%",
+              "", "| scheme | named unit | tied units (column correlation) |", "| --- | --- | --- |"]
+    for scheme, groups in summary["ties"].items():
+        for n, js in groups.items():
+            tied = ", ".join(f"{j['unit']} ({j['correlation']:+.2f})" for j in js)
+            lines.append(f"| {scheme} | {n} | {tied} |")
+    lines += ["", "| unit | no landmark correlate: why |", "| --- | --- |"]
+    lines += [f"| {u} | {why} |" for u, why in summary["no_correlate"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
+    """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
+    import json
+
+    from candidefit.util.atomic import write_file
+    from candidefit.util.jsonable import to_jsonable
+
+    out = Path(out_dir)
+    head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
+    return [write_file(out / "report.md", head + semantics_table(summary)),
+            write_file(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n")]
