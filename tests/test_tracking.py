@@ -367,7 +367,8 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     assert new[:, 3].max() <= 1.2 * C[:, 3].max()
     assert rejected == 0
     old, _ = _track_landmarks(seq, model, size, old_warm_start=True)
-    assert np.abs(old[:, :3] - C[:, :3]).max() > 2 * POSE_TOLERANCE_DEG  # the test can see a drift
+    # the test can see a drift (5.95° with the eyelid units tied, issue 22; 11° before)
+    assert np.abs(old[:, :3] - C[:, :3]).max() > 1.9 * POSE_TOLERANCE_DEG
     assert old[:, 3].max() > 3 * C[:, 3].max()
 
 
