@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from candidefit.fit.options import Experiment
 from candidefit.fit.prior import (
     PRIORS,
     TopologyPrior,
@@ -164,7 +165,7 @@ def test_every_prior_fits_with_a_cost_that_never_increases(model, noisy_faces, n
     lam = {"turn-hinge": 300.0}.get(name, 10.0)
     for f in faces:
         r = fit_landmarks(f.landmarks, scheme, model, image_size=f.image_size, contour="fixed", prior=name,
-                          lambda_t=lam)
+                          lambda_t=lam, experiment=Experiment(untied_units=True))  # the synthetic faces move every unit
         h = np.array(r.diagnostics.cost_history)
         assert np.all(np.diff(h) <= 1e-9 * h[:-1])
         assert r.diagnostics.mse_px2 < 4.0  # noise floor about 2 px²

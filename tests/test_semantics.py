@@ -36,15 +36,16 @@ def _ids(model, units):
 
 def test_the_ties_of_each_scheme(model):
     ibug = unit_ties(model, get_scheme("ibug68", model))
-    i6, i8 = model.animation_unit_index("AUV6"), model.animation_unit_index("AUV8")
+    i6, i8, i10 = (model.animation_unit_index(u) for u in ("AUV6", "AUV8", "AUV10"))
     assert {model.animation_unit_ids[n]: _ids(model, js) for n, js in ibug.groups().items()} == {
         "AUV6": ["AUV10", "AUV7", "FAP19", "FAP20"], "AUV8": ["FAP63"]}
-    assert ibug.tied[model.animation_unit_index("AUV10")][1] < -TIE_CORRELATION  # the raiser: the opposite motion
+    assert ibug.tied[i10][1] < -TIE_CORRELATION  # the raiser: the opposite motion
     assert all(abs(c) >= TIE_CORRELATION and n in (i6, i8) for n, c in ibug.tied.values())
     muct = unit_ties(model, get_scheme("muct68", model)).groups()
     assert _ids(model, muct[model.animation_unit_index("AUV14")]) == ["FAP59", "FAP60"]
-    mp = unit_ties(model, get_scheme("mediapipe478", model)).groups()
-    assert list(mp) == [i6] and _ids(model, mp[i6]) == ["AUV10", "AUV7", "FAP19", "FAP20"]
+    mp = unit_ties(model, get_scheme("mediapipe478", model))  # its AUVs all stay: tied, they fold the lids
+    assert list(mp.groups()) == [i10] and _ids(model, mp.groups()[i10]) == ["FAP19", "FAP20"]
+    assert mp.tied[model.animation_unit_index("FAP19")][1] == pytest.approx(-0.98, abs=0.01)
     assert unit_ties(model, get_scheme("all", model)).tied == {}  # every vertex seen: nothing tied
 
 
@@ -110,7 +111,7 @@ def test_muct_signs_of_the_key_units_within_subject(model):
     assert rep["AUV6"]["spearman"] <= -0.6 and rep["AUV6"]["meets_target"]  # eyes closed against the lid gap
     assert paper["AUV6"]["spearman"] > -0.3  # the paper's fit: the motion split among AUV6, AUV7, AUV10, FAP19/20
     assert rep["AUV11"]["spearman"] >= 0.6 and rep["AUV14"]["spearman"] <= -0.6
-    assert "AUV7" not in rep and "AUV10" not in rep and "AUV7" in paper
+    assert "AUV7" not in rep and "AUV10" not in rep and "FAP59" not in rep and "AUV7" in paper
     assert out["reported_fit"]["mean_mse_px2"] <= 1.1 * out["fitted_fit"]["mean_mse_px2"]
     assert out["reported_fit"]["fold_free_pct"] >= 99.0
 
@@ -125,7 +126,8 @@ def test_a_blink_raises_eyes_closed_on_a_real_clip(model, detector, scheme):
     b = out["blinks"]
     assert out["with_face"] == 72 and b["blink_frames"] == 3
     assert b["raised"] == 3 and b["max_abs_lag"] <= 1
-    assert out["units"]["AUV6"]["spearman"] <= -0.6 and "AUV10" not in out["units"]
+    assert out["units"]["AUV6"]["spearman"] < 0 and "FAP19" not in out["units"]
+    assert ("AUV10" in out["units"]) == (scheme == "mediapipe478")
 
 
 def test_evaluate_semantics_refuses_a_file_as_output_before_running(tmp_path, capsys):

@@ -30,7 +30,7 @@ from candidefit.evaluation.synthetic import (
 )
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.options import FitOptions, get_method
+from candidefit.fit.options import Experiment, FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT
@@ -366,8 +366,8 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
             kw["contour"] = face.contour
         t0 = time.perf_counter()
         try:
-            res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,
-                      lambda_c=c.lambda_c, **kw)
+            res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,  # the paper's units
+                      lambda_c=c.lambda_c, experiment=Experiment(untied_units=True), **kw)
             elapsed = time.perf_counter() - t0
             rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
                                       d_s, d_a, elapsed, with_params)

@@ -1,8 +1,9 @@
 """Units a landmark scheme cannot tell apart, tied into one reported unit (docs/estimator.md, "Reported units").
 
 Several of CANDIDE-3's 65 action units move the feature points of a scheme nearly the same way
-(AUV6 Eyes closed, AUV7 Lid tightener, −AUV10 Upper lid raiser and FAP 19 + FAP 20 at iBUG's lid
-points: column correlation ≥ 0.95), so the fit splits one motion among them arbitrarily.
+(AUV6 Eyes closed, AUV7 Lid tightener, −AUV10 Upper lid raiser and FAP 19 + FAP 20, the two upper
+lids, at iBUG's lid points: column correlations 0.95 to 0.98), so the fit splits one motion among
+them arbitrarily.
 :func:`unit_ties` finds them from the columns of ``A`` at the scheme's feature points; the
 :class:`~candidefit.fit.fitter.Fitter` holds the tied units at 0, so that the named unit carries
 the motion (``Experiment(untied_units=True)``: the paper's procedure, every estimable unit).
@@ -18,11 +19,16 @@ import numpy as np
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.model.candide import CandideModel
 
-__all__ = ["TIE_CORRELATION", "UnitTies", "unit_ties"]
+__all__ = ["TIE_CORRELATION", "AUVS_KEPT", "UnitTies", "unit_ties"]
 
 #: Units whose columns of ``A`` at the feature points (x, y of the points off the contour)
-#: correlate at least this much (alone, or a left/right pair summed) are one motion for the scheme.
+#: correlate at least this much (alone, or a left/right pair summed) are one motion for the scheme,
+#: tied into the earlier AUV (a named unit).
 TIE_CORRELATION = 0.9
+#: Schemes whose AUVs are never tied, only their FAPs: tying AUV7 and AUV10 into AUV6 folds
+#: MediaPipe's lids (image_0010.png; 328 of the Wolfgang clip's 472 frames, against 144 untied:
+#: docs/research/unit_semantics.md).
+AUVS_KEPT = ("mediapipe468", "mediapipe478")
 _SIDES = (("_l_", "_r_"), ("_lm", "_rm"))
 
 
@@ -73,16 +79,17 @@ def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
     if set(model.used_vertices) <= set(scheme.vertex_indices.tolist()):
         return UnitTies(scheme.name, {})  # every vertex seen (synthetic faces): the camera tells them apart
     B = _columns(model, scheme)
-    names = model.animation_unit_names
+    names, ids = model.animation_unit_names, model.animation_unit_ids
     live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max()), 1e-300)
     kept: list[int] = []
     tied: dict[int, tuple[int, float]] = {}
     for j in map(int, np.flatnonzero(live)):  # model order: the AUVs first, AUV6 before AUV7 and AUV10
         k = _partner(j, names)
         candidates = [B[:, j]] + ([B[:, j] + B[:, k]] if k is not None and live[k] else [])
-        best = max(((_cos(c, B[:, n]), n) for c in candidates for n in kept), key=lambda x: abs(x[0]),
+        named = [n for n in kept if ids[n].startswith("AUV")]
+        best = max(((_cos(c, B[:, n]), n) for c in candidates for n in named), key=lambda x: abs(x[0]),
                    default=(0.0, -1))
-        if abs(best[0]) >= TIE_CORRELATION:
+        if abs(best[0]) >= TIE_CORRELATION and (scheme.name not in AUVS_KEPT or not ids[j].startswith("AUV")):
             tied[j] = (best[1], best[0])
         else:
             kept.append(j)
