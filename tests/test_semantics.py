@@ -80,6 +80,12 @@ def test_a_scheme_without_eye_points_leaves_the_correlates_out_with_why(model):
     assert spearman([1, 2, 3], [3, 2, 1]) is None and spearman([1, 1, 1, 1, 1], [1, 2, 3, 4, 5]) is None
 
 
+def test_a_clip_without_a_face_leaves_everything_out_with_why(model):
+    out = clip_semantics([None, None, None], model, "ibug68")
+    assert out["with_face"] == 0 and out["units"] == {} and out["why"].startswith("no face in any frame")
+    assert out["blinks"]["blink_frames"] == 0 and out["blinks"]["raised_pct"] is None
+
+
 def test_face_points_are_in_the_faces_frame_in_inter_ocular_units(model):
     scheme = get_scheme("ibug68", model)
     f = np.full((68, 2), np.nan)

@@ -344,7 +344,10 @@ def blink_response(lid_gap: np.ndarray, closed: np.ndarray, window: int = 5) -> 
     (2, [0])
     """
     gap, closed = np.asarray(lid_gap, dtype=float), np.asarray(closed, dtype=float)
-    blink = gap < BLINK_FRACTION * np.nanmedian(gap)
+    known = np.isfinite(gap)
+    blink = np.zeros(gap.size, dtype=bool)
+    if known.any():  # a clip whose frames measure no lid gap (no face, no eye points) has no blink
+        blink[known] = gap[known] < BLINK_FRACTION * np.median(gap[known])
     raised, lags = 0, []
     episodes = _episodes(blink)
     for a, b in episodes:
@@ -357,15 +360,19 @@ def blink_response(lid_gap: np.ndarray, closed: np.ndarray, window: int = 5) -> 
             raised += int(np.sum(closed[run] > np.median(ref)))
         lags.append(_lag(gap, closed, a - window, b + window))
     n = int(blink.sum())
-    known = [abs(x) for x in lags if x is not None]
+    shifts = [abs(x) for x in lags if x is not None]
     return {"blink_frames": n, "raised": raised, "raised_pct": 100.0 * raised / n if n else None,
-            "episodes": [list(e) for e in episodes], "lags": lags, "max_abs_lag": max(known, default=None)}
+            "episodes": [list(e) for e in episodes], "lags": lags, "max_abs_lag": max(shifts, default=None)}
 
 
 def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
     """The units against their correlates across the frames of one tracked clip, and its blinks."""
     scheme = get_scheme(scheme_name, model)
     found = [(lm, r) for lm, r in (x for x in rows if x is not None)]
+    if not found:
+        return {"frames": len(rows), "with_face": 0, "scheme": scheme_name, "units": {},
+                "blinks": blink_response(np.full(len(rows), np.nan), np.full(len(rows), np.nan)),
+                "why": "no face in any frame: every correlate left out"}
     corr = [correlates(face_points(lm, scheme, r)) for lm, r in found]
     units = np.array([r.parameters.a for _, r in found])
     est = sorted(set().union(*(r.parameters.estimated_animation for _, r in found)))
