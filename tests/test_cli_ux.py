@@ -192,10 +192,10 @@ def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys)
     assert (code, out) == (2, "") and err.splitlines() == [
         "candidefit: warning: 'evaluate --data aflw2000' is now 'evaluate aflw2000'",
         f"candidefit: error: {tmp_path / 'none'}: --aflw: not a directory"]
-    code, out, err = _run(capsys, ["evaluate", "--data", "semantics", "--json"])
+    code, out, err = _run(capsys, ["evaluate", "--data", "aflw", "--json"])
     assert (code, out) == (2, "") and err.splitlines() == [
-        "candidefit: error: --data must be one of aflw2000, muct, real, synthetic, got 'semantics' (the data set "
-        "is now a subcommand: 'candidefit evaluate --help')"]
+        "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
+        "set is now a subcommand: 'candidefit evaluate --help')"]
     code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
     assert (code, out) == (2, "") and err.splitlines() == [
         "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'",

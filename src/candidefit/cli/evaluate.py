@@ -250,6 +250,17 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
          output, json_out, lambda s: s, lambda s: typer.echo(study_table(s), nl=False))
 
 
+@_data_set("semantics")
+def semantics(
+    faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
+    output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
+):
+    """The units against their landmark correlates on MUCT and the videos, and the blinks."""
+    from candidefit.cli.semantics import evaluate_semantics
+
+    evaluate_semantics(faces, output, json_out, model, _command_line())
+
+
 def _print_aflw(summary: dict) -> None:
     """The AFLW tables on stdout."""
     from candidefit.evaluation.aflw_report import aflw_tables

@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
@@ -23,6 +23,7 @@ from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
+from candidefit.fit.ties import unit_ties
 from candidefit.fit.uncertainty import standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
@@ -195,13 +196,15 @@ SETUP_CACHE_SIZE = 8
 
 @functools.lru_cache(maxsize=SETUP_CACHE_SIZE)
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
-                          fix_shape: bool) -> _Prepared:
+                          fix_shape: bool, tied: bool = True) -> _Prepared:
     """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
     (:class:`_Prepared`), cached for the :data:`SETUP_CACHE_SIZE` most recently used arguments
     (keyed by content: model and scheme by ``fingerprint``, the frozen options by their fields;
-    all of it immutable, so a shared one fits as a fresh one).
+    all of it immutable, so a shared one fits as a fresh one); ``tied``: the units the scheme
+    cannot tell apart are held at 0, their motion fitted by their named unit (:mod:`candidefit.fit.ties`).
     """
-    return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape))
+    excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
+    return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
 
 
 @functools.lru_cache(maxsize=1)
@@ -247,9 +250,10 @@ class Fitter:
         self.scheme = scheme
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
-        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False)}
-        self.method = self._prepared[False].setup.method
         self.experiment = (experiment or Experiment()).validated()
+        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False,
+                                                                              not self.experiment.untied_units)}
+        self.method = self._prepared[False].setup.method
         self.term = self._prepared[False].setup.prior.term(self.options.prior,
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
@@ -274,7 +278,7 @@ class Fitter:
         prep = self._prepared.get(fixed_shape)
         if prep is None:
             prep = self._prepared[fixed_shape] = shared_precomputation(self.model, self.scheme, self.options,
-                                                                       fixed_shape)
+                                                                       fixed_shape, not self.experiment.untied_units)
         return prep
 
     # ------------------------------------------------------------------------------------------
@@ -427,8 +431,17 @@ class Fitter:
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
-            se = standard_errors(problem, state, self.model.shape_unit_ids + self.model.animation_unit_ids)
+            se = standard_errors(self._with_shape_free(problem), state,
+                                 self.model.shape_unit_ids + self.model.animation_unit_ids)
         return _outcome(problem, state, measured, numeric, t_start, posed.rho)._replace(standard_errors=se)
+
+    def _with_shape_free(self, problem: Problem) -> Problem:
+        """The problem whose normal equations give the standard errors: a held shape (tracking,
+        ``fit_person``'s refits) counted as estimated, so a unit that only a shape unit can trade
+        with stays as uncertain as the landmarks leave it."""
+        if np.any(problem.setup.free < problem.setup.n_shape):
+            return problem
+        return replace(problem, setup=self._prepared_for(False).setup)
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure (the tests replace it to inject failures)."""

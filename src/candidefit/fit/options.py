@@ -239,17 +239,21 @@ class Experiment:
         displacement of shape unit ``j``), scaled like ``λ_t``; methods with a prior only.
     hinge_weight : float, optional
         ``β`` of the ``normals-hinge`` prior (None: its default, 100).
+    untied_units : bool
+        Report the animation units as the procedure fitted them (the paper's reading), without
+        tying the units the scheme cannot tell apart (:mod:`candidefit.fit.ties`).
     """
 
     lambda_floor: float | None = None
     lambda_s: float = 0.0
     hinge_weight: float | None = None
+    untied_units: bool = False
 
     def validated(self) -> Experiment:
         """The settings as floats; InputError naming the first bad one."""
         floor = None if self.lambda_floor is None else _number(self.lambda_floor, "lambda_floor")
         hinge = None if self.hinge_weight is None else _number(self.hinge_weight, "hinge_weight", math.inf, False)
-        return Experiment(floor, _number(self.lambda_s, "lambda_s"), hinge)
+        return Experiment(floor, _number(self.lambda_s, "lambda_s"), hinge, bool(self.untied_units))
 
 
 def _number(value, name: str, hi: float = LAMBDA_T_MAX, closed: bool = True) -> float:

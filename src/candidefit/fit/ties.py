@@ -1,0 +1,110 @@
+"""Units a landmark scheme cannot tell apart, tied into one reported unit (docs/estimator.md, "Reported units").
+
+Several of CANDIDE-3's 65 action units move the feature points of a scheme nearly the same way
+(AUV6 Eyes closed, AUV7 Lid tightener, −AUV10 Upper lid raiser and FAP 19 + FAP 20, the two upper
+lids, at iBUG's lid points: column correlations 0.95 to 0.98), so the fit splits one motion among
+them arbitrarily.
+:func:`unit_ties` finds them from the columns of ``A`` at the scheme's feature points; the
+:class:`~candidefit.fit.fitter.Fitter` holds the tied units at 0, so that the named unit carries
+the motion (``Experiment(untied_units=True)``: the paper's procedure, every estimable unit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
+from candidefit.model.candide import CandideModel
+
+__all__ = ["TIE_CORRELATION", "AUVS_KEPT", "UnitTies", "unit_ties"]
+
+#: Units whose columns of ``A`` at the feature points (x, y of the points off the contour)
+#: correlate at least this much (alone, or a left/right pair summed) are one motion for the scheme,
+#: tied into the earlier AUV (a named unit).
+TIE_CORRELATION = 0.9
+#: Schemes whose AUVs are never tied, only their FAPs: tying AUV7 and AUV10 into AUV6 folds
+#: MediaPipe's lids (image_0010.png; 328 of the Wolfgang clip's 472 frames, against 144 untied:
+#: docs/research/unit_semantics.md).
+AUVS_KEPT = ("mediapipe468", "mediapipe478")
+_SIDES = (("_l_", "_r_"), ("_lm", "_rm"))
+
+
+@dataclass(frozen=True)
+class UnitTies:
+    """The ties of one model and scheme: ``tied[j] = (n, c)``: animation unit ``j`` is held at 0
+    and its motion fitted by unit ``n`` (``c``: their columns' correlation, of the pair's sum for
+    a left/right pair)."""
+
+    scheme: str
+    tied: dict[int, tuple[int, float]]
+
+    def groups(self) -> dict[int, tuple[int, ...]]:
+        """Named unit → the units tied into it."""
+        out: dict[int, list[int]] = {}
+        for j, (n, _) in self.tied.items():
+            out.setdefault(n, []).append(j)
+        return {n: tuple(js) for n, js in out.items()}
+
+
+def _columns(model: CandideModel, scheme: LandmarkScheme) -> np.ndarray:
+    """``A`` at the scheme's feature points off the contour: x and y, (2·P, K)."""
+    A = model.A.reshape(model.n_vertices, 3, -1)
+    keep = ~scheme.contour
+    t = scheme.edge_t[keep, None, None]
+    B = (1.0 - t) * A[scheme.vertex_indices[keep]] + t * A[scheme.edge_vertices[keep]]
+    return B[:, :2, :].reshape(-1, A.shape[-1])
+
+
+def _partner(j: int, names: tuple[str, ...]) -> int | None:
+    """The other side's unit of a left/right FAP pair (``close_t_l_eyelid`` ↔ ``close_t_r_eyelid``)."""
+    tail = names[j].split(" ", 1)[-1]
+    tails = [n.split(" ", 1)[-1] for n in names]
+    for a, b in _SIDES:
+        for x, y in ((a, b), (b, a)):
+            if x in tail and tail.replace(x, y) in tails:
+                return tails.index(tail.replace(x, y))
+    return None
+
+
+def _cos(u: np.ndarray, v: np.ndarray) -> float:
+    return float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
+
+
+@lru_cache(maxsize=16)
+def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
+    check_scheme_vertices(scheme, model)
+    if set(model.used_vertices) <= set(scheme.vertex_indices.tolist()):
+        return UnitTies(scheme.name, {})  # every vertex seen (synthetic faces): the camera tells them apart
+    B = _columns(model, scheme)
+    names, ids = model.animation_unit_names, model.animation_unit_ids
+    live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max()), 1e-300)
+    kept: list[int] = []
+    tied: dict[int, tuple[int, float]] = {}
+    for j in map(int, np.flatnonzero(live)):  # model order: the AUVs first, AUV6 before AUV7 and AUV10
+        k = _partner(j, names)
+        candidates = [B[:, j]] + ([B[:, j] + B[:, k]] if k is not None and live[k] else [])
+        named = [n for n in kept if ids[n].startswith("AUV")]
+        best = max(((_cos(c, B[:, n]), n) for c in candidates for n in named), key=lambda x: abs(x[0]),
+                   default=(0.0, -1))
+        if abs(best[0]) >= TIE_CORRELATION and (scheme.name not in AUVS_KEPT or not ids[j].startswith("AUV")):
+            tied[j] = (best[1], best[0])
+        else:
+            kept.append(j)
+    return UnitTies(scheme.name, tied)
+
+
+def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
+    """The units of ``model`` that ``scheme``'s feature points cannot tell apart (see :class:`UnitTies`);
+    none for a scheme with every used vertex (synthetic faces: a noise-free fit recovers every unit).
+
+    >>> from candidefit.model.lookup import load_model
+    >>> from candidefit.fit.schemes import ibug68
+    >>> m = load_model()
+    >>> ties = unit_ties(m, ibug68())
+    >>> sorted(m.animation_unit_ids[j] for j in ties.groups()[m.animation_unit_index("AUV6")])
+    ['AUV10', 'AUV7', 'FAP19', 'FAP20']
+    """
+    return _ties(model, scheme)
