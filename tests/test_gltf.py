@@ -38,6 +38,7 @@ from candidefit.io.tables import (  # noqa: E402
     short_columns,
 )
 from candidefit.model.frame import R_HEAD  # noqa: E402
+from candidefit.photo.rows import se_columns  # noqa: E402
 
 
 def morph_bytes(result, model) -> bytes:
@@ -271,7 +272,7 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert res.files["openface"] == str(out / "clip_track.openface.csv")
     with open(out / "clip_track.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
-    assert list(table[0]) == short_columns(model) and len(table) == 5
+    assert list(table[0]) == short_columns(model) + se_columns(model) and len(table) == 5
     assert float(table[3]["AUV11"]) == pytest.approx(res.rows[3]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
     with open(out / "clip_track.openface.csv", newline="") as fh:
         of = list(csv.DictReader(fh))
@@ -291,9 +292,9 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     # the short CSV reads back to the rows (long names), and they give the same .glb
     back = read_track_table(out / "clip_track.csv", model)
     assert len(back) == 5 and list(back[0]) == long_columns(model)
-    for got, want in zip(back, res.rows, strict=True):
-        assert got.keys() == want.keys()
-        for key, v in want.items():
+    for got, want in zip(back, res.rows, strict=True):  # the reader reads the table's own columns (not _se)
+        assert list(got) == long_columns(model)
+        for key, v in ((k, want[k]) for k in got):
             assert got[key] == v or (v != v and got[key] != got[key]), key  # NaN == NaN here
     assert track_glb_bytes(model, back, res.shape) == (out / "clip_track.glb").read_bytes()
     manifest = json.loads((out / "clip_track.json").read_text())
@@ -303,7 +304,7 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     # the default run writes the long table and neither extra (and removes the earlier extras)
     res = track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, settle_frames=1))
     with open(out / "clip_track.csv", newline="") as fh:
-        assert next(csv.reader(fh)) == long_columns(model)
+        assert next(csv.reader(fh)) == long_columns(model) + se_columns(model)
     assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
     assert "gltf" not in res.files and "openface" not in res.files
     with pytest.raises(InputError, match="columns must be one of long, short"):

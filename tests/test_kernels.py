@@ -134,7 +134,7 @@ def test_prior_normal_equations_match_the_dense_reference_and_finite_differences
 
 
 def test_triangle_columns_hold_exactly_the_nonzero_edge_derivatives(fitter):
-    """Each moved triangle lists the free parameters that change its edges (7 on average, at
+    """Each moved triangle lists the free parameters that change its edges (6-7 on average, the tied units held, at
     most 14 for CANDIDE-3 with iBUG-68), and the dense edge derivatives are recovered from them."""
     setup = fitter.setup()
     pc = setup.prior_columns
@@ -146,7 +146,7 @@ def test_triangle_columns_hold_exactly_the_nonzero_edge_derivatives(fitter):
         rebuilt[q][:, cols] = pc.de[pc.ptr[q]:pc.ptr[q + 1]].T
     assert np.array_equal(rebuilt, dense)
     counts = np.diff(pc.ptr)
-    assert counts.max() == 14 and 6.5 < counts.mean() < 7.5 and counts.min() >= 1
+    assert counts.max() == 14 and 6.0 < counts.mean() < 7.5 and counts.min() >= 1
 
 
 def test_landmark_normal_equations_match_the_dense_product(fitter):

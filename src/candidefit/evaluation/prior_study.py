@@ -67,7 +67,7 @@ SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
 #: misses the MUCT targets on the current table, folds a MediaPipe-478 photo fit and makes
 #: tracked poses less steady (docs/research/priors.md). ``options`` and ``experiment`` of a Fitter.
 SHAPE_RIDGE_SETTING = {"options": {"prior": "normals-hinge", "lambda_t": 4.5},
-                       "experiment": Experiment(lambda_s=1500.0, hinge_weight=10.0)}
+                       "experiment": Experiment(lambda_s=1500.0, hinge_weight=10.0, untied_units=True)}
 #: The reference methods, without a prior.
 REFERENCES = ("A6-WP", "DLT")
 
@@ -94,7 +94,7 @@ class StudyConfig:
         kw: dict[str, Any] = {"method": self.method}
         if self.prior is not None:
             kw.update(prior=self.prior, lambda_t=self.lambda_t,
-                      experiment=Experiment(self.lambda_floor, self.lambda_s, self.prior_hinge_weight))
+                      experiment=Experiment(self.lambda_floor, self.lambda_s, self.prior_hinge_weight, True))
         return kw
 
 

@@ -95,8 +95,10 @@ def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, A
 
 
 def short_table(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> tuple[list[dict], list[str]]:
-    """The rows of a long table under the short names, and the short columns."""
-    names = short_column_names(model)
+    """The rows of a long table under the short names, and the short columns; the units'
+    ``<short id>_se`` columns, already short, kept as they are."""
+    names = dict(short_column_names(model))
+    names.update({c: c for c in (rows[0] if rows else ()) if c.endswith("_se")})
     return [shorten_row(r, names) for r in rows], list(names.values())
 
 
