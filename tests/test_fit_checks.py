@@ -105,9 +105,10 @@ def test_annotated_photos_pinhole_fits_without_warnings(model, pts):
 
 def test_synthetic_faces_fit_without_warnings(model, scheme):
     """Faces of the evaluation protocol at its largest noise (4 px), every method: no warning but
-    the plausibility ones (a fold is one: face 2 at 4 px folds one triangle under DLT-S-λ), among them
-    ``pose_unreliable`` for the methods other than the default (whose shapes, unregularised or
-    weak-perspective, need a stretch of more than 20% at 4 px; their poses are then 5-44° off)."""
+    the plausibility ones, among them ``pose_unreliable`` for the methods other than the default
+    (whose shapes, unregularised or weak-perspective, need a stretch of more than 20% at 4 px; their
+    poses are then 5-44° off) and for face 2 under DLT-S-λ: its fit folded one triangle, the
+    refit without the fold (``Fitter._unfold``) needs a 24% stretch (its pose 14.8° off)."""
     faces = generate_faces(model, scheme, 3, seed=11, config=SyntheticConfig())
     for face in faces:
         for noise in (4.0,):
@@ -117,7 +118,7 @@ def test_synthetic_faces_fit_without_warnings(model, scheme):
                 assert {w.code for w in r.warnings} <= PLAUSIBILITY, (face.index, noise, method, r.warnings)
                 assert ("mesh_folded" in [w.code for w in r.warnings]) == (r.diagnostics.e_flip > 0)
                 if "pose_unreliable" in [w.code for w in r.warnings]:
-                    assert method != "DLT-S-lambda", (face.index, noise, method, r.warnings)
+                    assert method != "DLT-S-lambda" or face.index == 2, (face.index, noise, method, r.warnings)
                     assert _angle_deg(r.pose.camera.R, face.camera.R) > 4.0, (face.index, method, r.warnings)
 
 
@@ -134,16 +135,21 @@ def _moved(f, k, d):
 @pytest.mark.parametrize("photo", ["einstein", "image_0010"])
 def test_one_landmark_moved_150_px_warns_of_folds_units_and_the_landmark(model, pts, photo):
     """The nose tip (landmark 30) moved 150 px down: the fit folds triangles and bends shape
-    units to ±7 (einstein: pitch 46° instead of 0°); it said nothing."""
+    units to ±7 (einstein: pitch 46° instead of 0°); it said nothing. On image_0010 the refit
+    without the fold (``Fitter._unfold``) bends no unit beyond its range: the landmark is named
+    and the pose (a 33% stretch) called unreliable."""
     f, size = pts[photo]
     r = fit_landmarks(_moved(f, 30, [0.0, 150.0]), "ibug68", model, image_size=size)
     by_code = {w.code: w.message for w in r.warnings}
     flips = r.diagnostics.e_flip
-    assert flips > 0 and by_code["mesh_folded"].startswith(f"{flips} triangles of the fitted mesh turned")
     p = np.r_[r.parameters.s, r.parameters.a]
     ids = model.shape_unit_ids + model.animation_unit_ids
     far = [ids[i] for i in np.flatnonzero(np.abs(p[:model.n_shape_units]) > 4)]
-    assert far and all(f"{u} = " in by_code["extreme_units"] for u in far)
+    if photo == "image_0010":
+        assert flips == 0 and not far and set(by_code) == {"outlier_landmark", "pose_unreliable"}, r.warnings
+    else:
+        assert flips > 0 and by_code["mesh_folded"].startswith(f"{flips} triangles of the fitted mesh turned")
+        assert far and all(f"{u} = " in by_code["extreme_units"] for u in far)
     assert by_code["outlier_landmark"].startswith("landmark 30 lies ")
     assert [w.code for w in r.warnings].count("outlier_landmark") == 1
 
@@ -157,6 +163,44 @@ def test_duplicated_points_fold_and_warn(model, pts):
     assert r.diagnostics.e_flip > 0
     assert f"mesh_folded: {r.diagnostics.e_flip} triangles of the fitted mesh turned by more than 90° (folded): " \
            "a misplaced or duplicated landmark?" in r.warnings
+
+
+@pytest.mark.parametrize("name", ["mediapipe478", "mediapipe468"])
+def test_mediapipe_fits_of_synthetic_faces_are_fold_free(model, name):
+    """Issue 22: the 30 first synthetic faces (seed 0) fitted by the default with Face Mesh's
+    points fold no triangle (mediapipe478 folded 7 of them, the sliver triangles 173 and 179
+    beside the outer eye corners: the eyeball square lifted by the iris pair, a fold Eq. 9 keeps)."""
+    sch = get_scheme(name, model)
+    flips = [fit_landmarks(f.landmarks, sch, model, image_size=f.image_size, contour=f.contour).diagnostics.e_flip
+             for f in generate_faces(model, sch, 30, seed=0)]
+    assert flips == [0] * 30
+
+
+def test_a_folded_fit_is_refitted_without_the_fold_and_warned_if_it_stays(model, monkeypatch):
+    """Synthetic face 6 under mediapipe478 (at its vertex, the iris pair of before): Eq. 9 alone
+    ends with triangle 179 turned; the refit with the fold hinge (``Fitter._unfold``) has none.
+    A fold that stays carries the ``mesh_folded`` warning."""
+    import candidefit.fit.schemes as schemes
+
+    monkeypatch.setattr(schemes, "_MEDIAPIPE_EDGES", {})
+    sch = get_scheme("mediapipe478", model)
+    face = generate_faces(model, sch, 7, seed=0)[6]
+    fitter = Fitter(model, sch, contour=face.contour)
+    assert fitter.fit(face.landmarks, image_size=face.image_size).diagnostics.e_flip == 0
+    monkeypatch.setattr(Fitter, "_unfold", lambda self, problem, state, measured: (state, measured))
+    r = fitter.fit(face.landmarks, image_size=face.image_size)
+    assert r.diagnostics.e_flip == 1
+    assert r.warnings == ("mesh_folded: 1 triangle of the fitted mesh turned by more than 90° (folded): a "
+                          "misplaced or duplicated landmark?",)
+
+
+def test_a_track_names_its_folded_frames():
+    from candidefit.photo.tracking import _track_warnings
+
+    rows = [{"frame": k, "e_flip": e} for k, e in enumerate([0, 2, None, 1, 0])]
+    assert _track_warnings([], [], rows) == [
+        "the fitted mesh folds (e_flip > 0) on 2 of 5 frames (1, 3): their results carry mesh_folded"]
+    assert _track_warnings([], [], rows[:1]) == []
 
 
 def test_plausibility_warning_messages(model):

@@ -55,6 +55,8 @@ ANCHORS = ((33, 53), (133, 56), (362, 23), (263, 20), (61, 64), (291, 31), (1, 5
 #: point (never under a lid in a frontal view) with the square's inner-bottom vertex, the choice
 #: of the ten unfolded ones whose gaze readings on the four photos are smallest (mean |FAP 23-26|
 #: 0.004). The gaze then follows the iris, the pupil size is left to the prior.
+#: candidefit.fit.schemes places these two pairs on the square's inner edge at the iris centre's
+#: height (``_MEDIAPIPE_EDGES``, issue 22: at the vertex itself the square was lifted into the lids).
 IRIS_PAIRS = ((469, 74), (476, 72))
 #: CANDIDE-3's eyeball vertices: paired with iris points only.
 EYEBALL = (67, 68, 69, 70, 71, 72, 73, 74)

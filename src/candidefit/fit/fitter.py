@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
@@ -45,6 +45,8 @@ MIN_RELATIVE_SPREAD = 1e-6
 #: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
 #: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
 REFERENCE_RADIUS_PX = 50.0
+#: The fold hinge's weight β of a folded fit's refit (:meth:`Fitter._unfold`; the hinge prior's default).
+UNFOLD_HINGE_WEIGHT = 100.0
 
 def _real_array(value, name: str) -> np.ndarray:
     """``value`` as a float array: real numbers only (floats, or integers of at least 16 bits);
@@ -267,6 +269,7 @@ class Fitter:
         self.term = self._prepared[False].setup.prior.term(self.options.prior,
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
+        self._hinge: Any = None  # the prior term of :meth:`_unfold`, made at its first use
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -445,7 +448,30 @@ class Fitter:
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
+            if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
+                state, measured = self._unfold(problem, state, measured)
         return _outcome(problem, state, measured, numeric, t_start, posed.rho)
+
+    def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
+        """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
+        shape, no action, the camera estimated: a warm start from a folded frame stays folded)
+        with the fold hinge added to Eq. 9 (``normals-hinge``, :data:`UNFOLD_HINGE_WEIGHT`): Eq. 9
+        saturates on a turned triangle (its gradient vanishes at 180°), so a sliver triangle
+        (CANDIDE-3's 164, 173, 179 beside the outer eye corners) that a small lid or eyeball motion
+        turned stays turned. The refit is kept when it has fewer folded triangles
+        (docs/estimator.md, "Folds")."""
+        if self._hinge is None:
+            self._hinge = problem.setup.prior.term("normals-hinge", hinge_weight=UNFOLD_HINGE_WEIGHT)
+        p0 = problem.p0.copy()
+        p0[problem.setup.n_shape:] = 0.0
+        again = replace(problem, p0=p0, camera0=None, term=self._hinge)
+        state2 = self._run(again)
+        measured2 = _measures(again, state2)
+        if not measured2[2][1] < measured[2][1]:
+            return state, measured
+        state2 = replace(state2, history=list(state.history) + list(state2.history[1:]),
+                         iterations=state.iterations + state2.iterations)
+        return state2, measured2
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""

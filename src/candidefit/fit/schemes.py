@@ -424,6 +424,12 @@ _MEDIAPIPE_PAIRS: tuple[tuple[int, int], ...] = (
 #: The Face Mesh points of the jaw outline (contour pairs).
 _MEDIAPIPE_CONTOUR = (127, 136, 152, 176, 356, 365, 400)
 _MEDIAPIPE_IRIS_FIRST = 468
+#: The iris points between two eyeball vertices (Face Mesh point: (second vertex, t)): the nose-side
+#: rim point at the iris centre's height, 0.27 of the way up the eyeball square's inner edge
+#: (MediaPipe's canonical model aligned to CANDIDE-3: the iris centre at y 0.138, the square's
+#: inner-bottom vertex at 0.115, inner-top at 0.200). At the inner-bottom vertex itself the fit
+#: lifted the square into the upper lid and folded the lid triangles on the videos.
+_MEDIAPIPE_EDGES: dict[int, tuple[int, float]] = {469: (73, 0.27), 476: (71, 0.27)}
 
 
 def _mediapipe_names(n_points: int) -> tuple[str, ...]:
@@ -437,8 +443,11 @@ def _mediapipe_names(n_points: int) -> tuple[str, ...]:
 def _mediapipe(n_points: int) -> LandmarkScheme:
     p, v = np.array(_MEDIAPIPE_PAIRS, dtype=np.int64).T
     keep = p < n_points
-    return LandmarkScheme(f"mediapipe{n_points}", n_points, p[keep], v[keep],
-                          np.isin(p[keep], _MEDIAPIPE_CONTOUR), _mediapipe_names(n_points))
+    p, v = p[keep], v[keep]
+    v2 = np.array([_MEDIAPIPE_EDGES.get(int(q), (int(w), 0.0))[0] for q, w in zip(p, v, strict=True)], dtype=np.int64)
+    t = np.array([_MEDIAPIPE_EDGES.get(int(q), (0, 0.0))[1] for q in p])
+    return LandmarkScheme(f"mediapipe{n_points}", n_points, p, v, np.isin(p, _MEDIAPIPE_CONTOUR),
+                          _mediapipe_names(n_points), v2, t)
 
 
 def mediapipe478() -> LandmarkScheme:

@@ -377,12 +377,18 @@ def _add_timing(stages: dict[str, float], timing: dict) -> None:
 
 
 def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
-    """The warnings of a tracked video: those issued (a truncated video, ...) and the warm starts rejected."""
+    """The warnings of a tracked video: those issued (a truncated video, ...), the warm starts
+    rejected and the frames whose mesh folds (the first ten named)."""
     caught = [str(w.message) for w in wlist]
     if rejected:
         reasons = sorted({r for _, r in rejected})
         caught.append(f"warm start rejected on {len(rejected)} of {len(rows)} frames "
                       f"({', '.join(reasons)}); those frames were fitted cold")
+    folded = [str(r["frame"]) for r in rows if (r.get("e_flip") or 0) > 0]
+    if folded:
+        caught.append(f"the fitted mesh folds (e_flip > 0) on {len(folded)} of {len(rows)} frames "
+                      f"({', '.join(folded[:10])}{', ...' if len(folded) > 10 else ''}): their results carry "
+                      "mesh_folded")
     return caught
 
 
