@@ -33,11 +33,11 @@ from candidefit.io.landmarks import read_landmarks  # noqa: E402
 from candidefit.io.mesh import outward_triangles  # noqa: E402
 from candidefit.io.tables import (  # noqa: E402
     long_columns,
-    openface_columns,
     read_track_table,
     short_columns,
 )
 from candidefit.model.frame import R_HEAD  # noqa: E402
+from candidefit.photo.openface import au_intensities, openface_columns  # noqa: E402
 
 
 def morph_bytes(result, model) -> bytes:
@@ -275,9 +275,13 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert float(table[3]["AUV11"]) == pytest.approx(res.rows[3]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
     with open(out / "clip_track.openface.csv", newline="") as fh:
         of = list(csv.DictReader(fh))
-    assert list(of[0]) == openface_columns(model) and [r["frame"] for r in of] == ["1", "2", "3", "4", "5"]
-    assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"]
-    assert float(of[4]["AU26_r"]) == pytest.approx(res.rows[4]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
+    assert list(of[0]) == openface_columns("ibug68") and [r["frame"] for r in of] == ["1", "2", "3", "4", "5"]
+    assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"] and of == [
+        {k: str(v) for k, v in r.items()} for r in res.openface_rows()]
+    assert {v for k, v in of[2].items() if k not in ("frame", "timestamp")} == {"0", "0.0"}  # failed: zeros
+    a = [res.rows[4][f"animation:{n}"] for n in model.animation_unit_names]
+    assert float(of[4]["AU26_r"]) == pytest.approx(au_intensities(model, np.array(a))[26], abs=0.006)
+    assert float(of[4]["x_8"]) == pytest.approx(det.landmarks[8, 0] * 1.0, abs=1e-3)
     c = read_glb(out / "clip_track.glb")
     times = [r["time_s"] for r in res.rows]
     assert c.n_animations == 1 and c.times.size == 5 and times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-6)
@@ -369,7 +373,7 @@ def test_cli_fit_gltf(shared_dir, model_path, tmp_path, capsys):
 def test_docs_formats_is_linked():
     root = Path(__file__).resolve().parents[1]
     text = (root / "docs" / "formats.md").read_text(encoding="utf-8")
-    for word in ("pose_Rx", "AUV11", "AU26_r", "morph target", "OpenFace", "approximation"):
+    for word in ("pose_Rx", "AUV11", "AU26_r", "morph target", "OpenFace", "millimetres", "never filled"):
         assert word in text
     assert "docs/formats.md" in (root / "README.md").read_text(encoding="utf-8")
 

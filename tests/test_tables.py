@@ -1,24 +1,20 @@
 """Tests of candidefit.io.tables: long/short column names, the FACS action units of the unit
-names, the OpenFace view of a row, and header checks."""
+names, and header checks (the OpenFace CSV: tests/test_openface.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 
-import numpy as np
 import pytest
 
 from candidefit.errors import InputError
-from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.io.tables import (
     BASE_COLUMNS,
     action_unit_map,
     action_units_of,
     check_columns,
     long_columns,
-    openface_columns,
-    openface_row,
     read_track_table,
     shape_unit_short_ids,
     short_column_names,
@@ -81,59 +77,9 @@ def test_action_unit_map_of_candide3(model):
     assert m[26] == m[27] == (1,)            # AUV11 Jaw drop (AU26/27)
     assert m[4] == (3,) and m[10] == (0,)
     assert m[42] == m[45] == (6,)            # AUV6 Eyes closed
-    cols = openface_columns(model)
-    assert cols[:11] == ["frame", "face_id", "timestamp", "confidence", "success",
-                         "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz"]
-    assert cols[11:] == [f"AU{a:02d}_r" for a in m]
-    assert "AU04_r" in cols and "AU26_r" in cols
-
-
-def _row(model, a, yaw=20.0, pitch=-10.0, roll=5.0, found=True):
-    row = dict.fromkeys(long_columns(model), float("nan"))
-    row.update(frame=7, time_s=0.28, face_found=found, confidence=0.9, yaw_deg=yaw, pitch_deg=pitch,
-               roll_deg=roll, tx=1.0, ty=2.0, tz=30.0)
-    row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a, strict=True)})
-    return row
-
-
-def test_openface_row_values(model):
-    a = np.linspace(-0.5, 0.7, 65)
-    out = openface_row(model, _row(model, a))
-    assert list(out) == openface_columns(model)
-    assert out["frame"] == 8 and out["face_id"] == 0 and out["timestamp"] == 0.28
-    assert out["success"] == 1 and out["confidence"] == 0.9
-    assert (out["pose_Tx"], out["pose_Ty"], out["pose_Tz"]) == (1.0, 2.0, 30.0)
-    assert out["AU26_r"] == out["AU27_r"] == a[1] and out["AU04_r"] == a[3] and out["AU45_r"] == a[6]
-    # the pose rebuilds the camera rotation: R_x R_y R_z (radians) = R_cam @ R_FRONTAL
-    def rot(axis, t):
-        c, s = math.cos(t), math.sin(t)
-        i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
-        R = np.eye(3)
-        R[i, i] = R[j, j] = c
-        R[i, j], R[j, i] = -s, s
-        return R
-    R = rot("x", out["pose_Rx"]) @ rot("y", out["pose_Ry"]) @ rot("z", out["pose_Rz"])
-    np.testing.assert_allclose(R, rotation_from_euler(20.0, -10.0, 5.0) @ R_FRONTAL, atol=1e-12)
-    # a frontal face is at zero
-    frontal = openface_row(model, _row(model, a, 0.0, 0.0, 0.0))
-    assert max(abs(frontal[c]) for c in ("pose_Rx", "pose_Ry", "pose_Rz")) < 1e-12
-
-
-def test_openface_row_without_face(model):
-    row = _row(model, np.full(65, np.nan), found=False)
-    out = openface_row(model, row)
-    assert out["success"] == 0 and math.isnan(out["pose_Rx"]) and math.isnan(out["AU04_r"])
-
-
-def test_units_sharing_an_au_are_summed(model):
     names = list(model.animation_unit_names)
     names[11] = "FAP 3 open_jaw (AU26)"
-    other = dataclasses.replace(model, animation_unit_names=tuple(names))
-    assert action_unit_map(other)[26] == (1, 11)
-    a = np.zeros(65)
-    a[1], a[11] = 0.25, 0.5
-    out = openface_row(other, _row(other, a))
-    assert out["AU26_r"] == 0.75 and out["AU27_r"] == 0.25
+    assert action_unit_map(dataclasses.replace(model, animation_unit_names=tuple(names)))[26] == (1, 11)
 
 
 def test_check_columns(model):

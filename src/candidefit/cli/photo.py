@@ -135,6 +135,11 @@ GltfOpt = typer.Option(
     False, "--gltf",
     help="Also write NAME_face{k}.morph.glb per face: the units as morph targets, the head pose as node transform.",
 )
+OpenFaceOpt = typer.Option(
+    False, "--openface",
+    help="Also write OpenFace 2.0's CSV: FeatureExtraction's columns that CANDIDE-3 fills, in its names, order "
+         "and units (NAME.openface.csv; track: NAME_track.openface.csv; docs/formats.md).",
+)
 MeshFrameOpt = typer.Option(
     "y-up", "--mesh-frame",
     help="Axes of NAME_face{k}.obj/.ply: y-up (x right, y up, z toward the viewer; Blender, three.js) or camera "
@@ -242,6 +247,7 @@ def fit(
     json_out: bool = JsonOpt,
     gltf: bool = GltfOpt,
     mesh_frame: str = MeshFrameOpt,
+    openface: bool = OpenFaceOpt,
 ):
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
 
@@ -263,14 +269,14 @@ def fit(
     options = fitting.options()
     m = load_model(model)
     _check_scheme(scheme, m)
-    out_dir = _fit_output_dir(output, images, image, gltf)
+    out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     max_px = max_pixels_limit(max_pixels)
     detect = landmarks is None
     job = _FitJob(detection.detector() if detect else None, detection.detector_name,
                   detection.used() if detect else {}, out_dir, json_out,
                   fit_kw={"landmarks": landmarks, "scheme": scheme, "model": m, "options": options,
                           "image_size": image_size, "search": FaceSearch(all_faces, detection.min_score, max_px)},
-                  write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame})
+                  write_kw={"model": m, "gltf": gltf, "mesh_frame": mesh_frame, "openface": openface})
     inputs: list = images if images else [None]
     note_cold_kernels()
     if same_person:
@@ -328,14 +334,16 @@ def _check_scheme(scheme: str, model) -> None:
         raise InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
-def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, gltf: bool) -> Path | None:
+def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
     """The folder ``fit`` writes into, checked (an unwritable folder: one line, nothing done, exit
-    2): ``-o``, else the current folder for IMAGE arguments, else none (nothing written)."""
+    2): ``-o``, else the current folder for IMAGE arguments, else none (nothing written; refused
+    with the flag ``needs`` that writes files)."""
     from candidefit.photo.outputs import check_output_dir
 
     out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
-    if gltf and out_dir is None:
-        raise InputError("--gltf writes NAME_face{k}.morph.glb: give the folder with -o DIR")
+    if needs is not None and out_dir is None:
+        what = "NAME_face{k}.morph.glb" if needs == "--gltf" else "NAME.openface.csv"
+        raise InputError(f"{needs} writes {what}: give the folder with -o DIR")
     if out_dir is not None:
         check_output_dir(out_dir)
     return out_dir
@@ -391,8 +399,8 @@ class _FitJob(_Tally):
             _echo(_face_line(k, face))
         if self.out_dir is not None:
             o = entry["outputs"]
-            _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o["overlay"], o["json"]]
-                                         if p))
+            _echo("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
+                                                          o["overlay"], o["json"]] if p))
 
 
 def _frame_bar() -> ProgressBar:
@@ -457,10 +465,7 @@ def track(
         help="Column names of the table: long (yaw_deg, 'animation:AUV11 Jaw drop (AU26/27)') or short "
              "(SU0, AUV11; docs/formats.md).",
     ),
-    openface: bool = typer.Option(
-        False, "--openface",
-        help="Also write NAME_track.openface.csv (OpenFace-style columns, AUxx_r; an approximation).",
-    ),
+    openface: bool = OpenFaceOpt,
     gltf: bool = typer.Option(
         False, "--gltf", help="Also write NAME_track.glb: the units as morph targets, one keyframe per frame."
     ),

@@ -1,5 +1,5 @@
 """Column names of the per-frame track table (docs/formats.md): long (the default file), short
-(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``) and an OpenFace-style view (``AUxx_r``).
+(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``); the OpenFace CSV: :mod:`candidefit.photo.openface`.
 """
 
 from __future__ import annotations
@@ -8,22 +8,17 @@ import csv
 import io
 import math
 import re
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
 from candidefit.errors import InputError
-from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
 from candidefit.util.files import read_regular_file
 
 __all__ = ["BASE_COLUMNS", "SHORT_BASE_COLUMNS", "long_columns", "shape_unit_short_ids", "short_column_names",
-           "short_columns", "shorten_row", "short_table", "TABLE_NAMINGS", "openface_rows", "action_units_of",
-           "action_unit_map", "openface_columns", "openface_row", "missing_columns", "check_columns", "current_header",
+           "short_columns", "shorten_row", "short_table", "TABLE_NAMINGS", "action_units_of", "action_unit_map",
+           "missing_columns", "check_columns", "current_header",
            "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table"]
 
 #: Largest track table :func:`read_track_table` reads (bytes).
@@ -43,10 +38,6 @@ LEGACY_SHORT_BASE_COLUMNS = {"pose_Rx": "pitch_deg", "pose_Ry": "yaw_deg", "pose
 
 #: The namings of the track table's columns (``track --columns``).
 TABLE_NAMINGS = ("long", "short")
-
-#: Columns of the OpenFace view before its ``AUxx_r`` columns (OpenFace 2's names and order).
-OPENFACE_BASE_COLUMNS = ("frame", "face_id", "timestamp", "confidence", "success",
-                         "pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
 
 _AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
 
@@ -127,54 +118,6 @@ def action_unit_map(model: CandideModel) -> dict[int, tuple[int, ...]]:
         for au in action_units_of(name):
             by_au.setdefault(au, []).append(k)
     return {au: tuple(by_au[au]) for au in sorted(by_au)}
-
-
-def openface_columns(model: CandideModel) -> list[str]:
-    """Column names of the OpenFace view: :data:`OPENFACE_BASE_COLUMNS`, then ``AUxx_r`` (two
-    digits) per action unit of :func:`action_unit_map`, by AU number."""
-    return list(OPENFACE_BASE_COLUMNS) + [f"AU{au:02d}_r" for au in action_unit_map(model)]
-
-
-def _number(value: Any) -> float:
-    """A table cell as float (NaN for None, empty or NaN)."""
-    if value is None or value == "":
-        return math.nan
-    return float(value)
-
-
-def openface_row(model: CandideModel, row: Mapping[str, Any],
-                 au_map: Mapping[int, Sequence[int]] | None = None) -> dict[str, Any]:
-    """One row of the OpenFace view (:func:`openface_columns`) of a long-table ``row``: ``frame``
-    1-based, ``face_id`` 0, ``success``, ``confidence``; ``pose_R*`` OpenFace's Euler angles
-    (radians, ``R = R_x R_y R_z`` of ``R_cam @ R_FRONTAL`` in the OpenCV camera frame), ``pose_T*``
-    the camera translation as is, ``AUxx_r`` the units of :func:`action_unit_map` (not rescaled;
-    docs/formats.md); NaN without a face.
-    """
-    au_map = action_unit_map(model) if au_map is None else au_map
-    found = str(row.get("face_found")).lower() in ("true", "1", "1.0")
-    out: dict[str, Any] = {"frame": int(_number(row["frame"])) + 1, "face_id": 0,
-                           "timestamp": _number(row["time_s"]), "confidence": _number(row.get("confidence")),
-                           "success": int(found)}
-    angles = [_number(row.get(c)) for c in ("yaw_deg", "pitch_deg", "roll_deg")]
-    if found and all(math.isfinite(a) for a in angles):
-        R = rotation_from_euler(*angles) @ R_FRONTAL
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # gimbal lock (pose_Ry = ±90°): pose_Rz set to 0
-            rx, ry, rz = Rotation.from_matrix(R).as_euler("XYZ")
-    else:
-        rx = ry = rz = math.nan
-    out.update(pose_Tx=_number(row.get("tx")), pose_Ty=_number(row.get("ty")), pose_Tz=_number(row.get("tz")),
-               pose_Rx=float(rx), pose_Ry=float(ry), pose_Rz=float(rz))
-    values = np.array([_number(row.get(f"animation:{n}")) for n in model.animation_unit_names])
-    for au, units in au_map.items():
-        out[f"AU{au:02d}_r"] = float(values[list(units)].sum())
-    return out
-
-
-def openface_rows(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> list[dict]:
-    """:func:`openface_row` of every row (keyed by :func:`openface_columns`)."""
-    au_map = action_unit_map(model)
-    return [openface_row(model, r, au_map) for r in rows]
 
 
 def current_header(header: Sequence[str]) -> list[str]:

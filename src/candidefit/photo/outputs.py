@@ -16,11 +16,12 @@ from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.photo.pipeline import ImageFit
+from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["write_outputs", "overlay_image", "check_output_dir", "output_name", "output_names", "MAX_NAME_BYTES",
+__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
+           "MAX_NAME_BYTES",
            "OUTPUT_IMAGE_SUFFIXES"]
 
 
@@ -131,7 +132,7 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
     return out
 
 
-_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb))"
+_PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.openface\.csv)"
 
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
 #: also holds outputs skips them as inputs (``evaluate --data real --images DIR``).
@@ -141,10 +142,11 @@ OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
 def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                   model: CandideModel | None = None, meshes: Sequence[str] = ("obj", "ply"),
                   overlay: bool = True, gltf: bool = False, extra: dict[str, Any] | None = None,
-                  mesh_frame: str = "y-up") -> dict[str, Any]:
-    """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (and with ``gltf``
-    ``NAME_face{k}.morph.glb``) as one set, the JSON last (:class:`candidefit.io.fileset.FileSet`;
-    on failure nothing of it is left and the earlier set stays).
+                  mesh_frame: str = "y-up", openface: bool = False) -> dict[str, Any]:
+    """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (with ``gltf``
+    ``NAME_face{k}.morph.glb``, with ``openface`` ``NAME.openface.csv``: :func:`openface_text`) as
+    one set, the JSON last (:class:`candidefit.io.fileset.FileSet`; on failure nothing of it is
+    left and the earlier set stays).
 
     ``name``: default the image's stem (``'landmarks'`` without one); ``model``: the overlay's
     triangles and the glTF model; ``meshes``: the types per face with a head pose, axes
@@ -165,6 +167,9 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         if overlay and fit.image is not None:
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
             outputs["overlay"] = _write_file(files, f"{stem}_overlay.png", png)
+        if openface:
+            text = openface_text(fit, model if model is not None else load_model())
+            outputs["openface"] = _write_file(files, f"{stem}.openface.csv", text.encode("utf-8"))
         gltf_model = (model if model is not None else load_model()) if gltf else None
         if gltf_model is not None:
             outputs["gltf"] = []
@@ -182,6 +187,17 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         d["outputs"] = outputs
         files.commit(d)
     return d
+
+
+def openface_text(fit: ImageFit, model: CandideModel) -> str:
+    """OpenFace 2.0's CSV of a photo (:mod:`candidefit.photo.openface`): one row per face (``frame``
+    1, ``face_id`` its index, ``timestamp`` 0), or one failed row without a face."""
+    from candidefit.io.tablefiles import csv_text
+    from candidefit.photo.openface import openface_columns, openface_row
+
+    columns = openface_columns(fit.faces[0].scheme if fit.faces else "ibug68")
+    faces: list[FaceFit | None] = list(fit.faces) or [None]
+    return csv_text([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
 
 
 def _write_file(files: FileSet, fname: str, data: bytes) -> str:

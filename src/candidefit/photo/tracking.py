@@ -21,9 +21,10 @@ from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tablefiles import csv_text, have_pyarrow, write_table_files
-from candidefit.io.tables import TABLE_NAMINGS, openface_columns, openface_rows, short_table
+from candidefit.io.tables import TABLE_NAMINGS, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
+from candidefit.photo.openface import openface_columns, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
 from candidefit.photo.rows import frame_row, table_columns
@@ -94,7 +95,8 @@ class TrackOptions:
 class TrackResult:
     """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and their ``columns``;
     the shared ``shape`` once settled (else None); ``files`` (``name``, ``table``, ``video``,
-    ``json``, and ``openface``/``gltf`` when asked for); ``warnings``; the frames whose warm start
+    ``json``, and ``openface``/``gltf`` when asked for); ``warnings``; the OpenFace CSV's rows
+    (``openface_table``, :mod:`candidefit.photo.openface`) and ``openface_columns``; the frames whose warm start
     was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
     (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
     ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` used; the model's
@@ -113,6 +115,8 @@ class TrackResult:
     detect_every: int = 1
     model_fingerprint: str | None = None
     options: FitOptions | None = None
+    openface_table: list = field(default_factory=list)
+    openface_columns: list = field(default_factory=list)
 
     @property
     def n_frames(self) -> int:
@@ -130,9 +134,9 @@ class TrackResult:
         """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
         return write_file(path, self.gltf_bytes(model))
 
-    def openface_rows(self, model: CandideModel | None = None) -> list[dict]:
-        """The OpenFace view of :attr:`rows` (:func:`candidefit.io.tables.openface_rows`)."""
-        return openface_rows(model if model is not None else load_model(), self.rows)
+    def openface_rows(self) -> list[dict]:
+        """The rows of OpenFace 2.0's CSV, one per frame (:func:`candidefit.photo.openface.openface_row`)."""
+        return self.openface_table
 
     @property
     def n_found(self) -> int:
@@ -217,7 +221,8 @@ def track_video(
         expected = total if max_frames is None else min(total or max_frames, max_frames)
         interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
-                 "model_fingerprint": model.fingerprint, "options": opts}
+                 "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
+                 "openface_columns": loop.openface_columns}
         return out.commit(loop, wlist, interrupted, extra)
 
 
@@ -286,6 +291,8 @@ class _FrameLoop:
         self.warm_start, self.min_score = track.warm_start, track.min_score
         self.settle_frames = track.settle_frames if track.share_shape else None
         self.rows: list[dict] = []
+        self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68"))
+        self.openface: list[dict] = []
         self.shapes: list[np.ndarray] = []
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
@@ -322,6 +329,7 @@ class _FrameLoop:
             self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
+        self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
         return face, animation
 
     def settle(self) -> None:
@@ -407,9 +415,10 @@ class _TrackExports:
     gltf: bool = False
 
     def write(self, target: FileSet, base: str, rows: list, shape: np.ndarray | None, files: dict,
-              warnings_out: list) -> None:
+              warnings_out: list, openface: tuple[list, list] = ([], [])) -> None:
         """Write the table files (CSV, Parquet when pyarrow imports) and the extra files of
-        ``base`` into ``target``, recording their paths in ``files``."""
+        ``base`` into ``target``, recording their paths in ``files``; ``openface``: the OpenFace
+        CSV's rows and columns."""
         out_dir = target.folder
         table_rows, columns = (short_table(self.model, rows) if self.columns == "short"
                                else (rows, table_columns(self.model)))
@@ -418,7 +427,7 @@ class _TrackExports:
         write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
         files["table"] = [str(out_dir / n) for n in names]
         if self.openface:
-            text = csv_text(openface_rows(self.model, rows), openface_columns(self.model))
+            text = csv_text(*openface)
             files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
         if self.gltf:
             files["gltf"] = None
@@ -499,7 +508,8 @@ class _TrackWriter:
             target, base = fset, f"{stem}_track"
         with target:
             export_warnings: list[str] = []
-            self.exports.write(target, base, rows, shape, files, export_warnings)
+            self.exports.write(target, base, rows, shape, files, export_warnings,
+                               (loop.openface, loop.openface_columns))
             files["json"] = str(out_dir / target.manifest)
             result = TrackResult(rows, self.columns, shape, files,
                                  _track_warnings(wlist, rejected, rows) + export_warnings,
