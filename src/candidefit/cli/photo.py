@@ -222,10 +222,8 @@ def fit(
         help="Fit every detected face scoring at least --min-score (default: the largest face whose score is within 1"
              " of the best).",
     ),
-    landmarks: Path | None = typer.Option(
-        None, "--landmarks",
-        help="Landmarks of one face (.pts, .csv, .json) instead of detection.",
-    ),
+    landmarks: Path | None = typer.Option(None, "--landmarks",
+                                          help="Landmarks of one face (.pts, .csv, .json) instead of detection."),
     image: Path | None = typer.Option(
         None, "--image",
         help="The photo the --landmarks belong to (for its size and the overlay).",

@@ -109,10 +109,8 @@ def action_units_of(name: str) -> tuple[int, ...]:
 
 
 def action_unit_map(model: CandideModel) -> dict[int, tuple[int, ...]]:
-    """FACS action unit → indices of the animation units citing it, sorted by AU: a unit citing
-    several AUs gives its value to each, an AU cited by several units is their sum (Eq. 1 is
-    linear).
-    """
+    """FACS action unit → indices of the animation units whose names cite it, sorted by AU (the
+    OpenFace CSV measures its AUs on the mesh instead: :mod:`candidefit.photo.openface`)."""
     by_au: dict[int, list[int]] = {}
     for k, name in enumerate(model.animation_unit_names):
         for au in action_units_of(name):
