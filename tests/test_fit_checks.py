@@ -194,6 +194,21 @@ def test_a_folded_fit_is_refitted_without_the_fold_and_warned_if_it_stays(model,
                           "misplaced or duplicated landmark?",)
 
 
+def test_a_smoothed_row_counts_the_folds_of_its_own_mesh(model, f10):
+    """A track row with smoothed actions describes the smoothed mesh: its e_flip is that mesh's
+    (AUV8 at −1 turns the sliver triangles 173 and 179 of this face), not the fit's."""
+    from candidefit.photo.pipeline import FaceFit
+    from candidefit.photo.rows import frame_row
+
+    r = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
+    face = FaceFit(r, f10, "ibug68", (0.0, 0.0, 1.0, 1.0), None, {})
+    assert frame_row(model, 0, 0.0, face)["e_flip"] == r.diagnostics.e_flip == 0
+    a = r.parameters.a.copy()
+    a[model.animation_unit_index("AUV8")] = -1.0
+    row = frame_row(model, 0, 0.0, face, animation=a)
+    assert row["e_flip"] == 2 and row["e_flipw"] > 0
+
+
 def test_a_track_names_its_folded_frames():
     from candidefit.photo.tracking import _track_warnings
 

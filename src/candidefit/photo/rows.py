@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from candidefit.fit.prior import e_flip, e_flipw
 from candidefit.io.tables import long_columns
 from candidefit.model.candide import CandideModel
 
@@ -49,8 +50,9 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
               shape: np.ndarray | None = None, animation: np.ndarray | None = None,
               shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
     """One row of the per-frame table (NaN without a face); ``shape``/``animation`` override the
-    result's (fixed shape, smoothed actions); ``warm_start``: the warm-started fit was kept;
-    ``detected``: the frame was scanned by the face detector.
+    result's (fixed shape, smoothed actions: ``e_flip`` is then the smoothed mesh's);
+    ``warm_start``: the warm-started fit was kept; ``detected``: the frame was scanned by the face
+    detector.
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
@@ -63,6 +65,10 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
                confidence=np.nan if face.confidence is None else face.confidence, **result_columns(r))
     s = r.parameters.s if shape is None else shape
     a = r.parameters.a if animation is None else animation
+    if animation is not None:  # the folds of the mesh the row describes (smoothed actions)
+        v = model.deform(s, a)
+        row.update(e_flip=int(e_flip(v, model.vertices, model.triangles)),
+                   e_flipw=float(e_flipw(v, model.vertices, model.triangles)))
     row.update({f"shape:{n}": float(v) for n, v in zip(model.shape_unit_names, s, strict=True)})
     row.update({f"animation:{n}": float(v) for n, v in zip(model.animation_unit_names, a, strict=True)})
     return row
