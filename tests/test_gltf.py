@@ -274,14 +274,14 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert list(table[0]) == short_columns(model) and len(table) == 5
     assert float(table[3]["AUV11"]) == pytest.approx(res.rows[3]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
     with open(out / "clip_track.openface.csv", newline="") as fh:
-        of = list(csv.DictReader(fh))
+        of = list(csv.DictReader(fh, skipinitialspace=True))  # OpenFace's ", " between fields
     assert list(of[0]) == openface_columns("ibug68") and [r["frame"] for r in of] == ["1", "2", "3", "4", "5"]
-    assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"] and of == [
-        {k: str(v) for k, v in r.items()} for r in res.openface_rows()]
-    assert {v for k, v in of[2].items() if k not in ("frame", "timestamp")} == {"0", "0.0"}  # failed: zeros
+    assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"]
+    assert [float(r["AU26_r"]) for r in of] == pytest.approx([r["AU26_r"] for r in res.openface_rows()], abs=0.006)
+    assert {float(v) for k, v in of[2].items() if k not in ("frame", "timestamp")} == {0.0}  # failed: zeros
     a = [res.rows[4][f"animation:{n}"] for n in model.animation_unit_names]
     assert float(of[4]["AU26_r"]) == pytest.approx(au_intensities(model, np.array(a))[26], abs=0.006)
-    assert float(of[4]["x_8"]) == pytest.approx(det.landmarks[8, 0] * 1.0, abs=1e-3)
+    assert float(of[4]["x_8"]) == pytest.approx(det.landmarks[8, 0], abs=0.06)
     c = read_glb(out / "clip_track.glb")
     times = [r["time_s"] for r in res.rows]
     assert c.n_animations == 1 and c.times.size == 5 and times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-6)
@@ -401,6 +401,6 @@ def test_cli_track_gltf_openface_short(shared_dir, model, fast_detector, tmp_pat
     assert c.n_animations == 1 and c.targets.shape[0] == 65
     np.testing.assert_allclose(c.times, [row["time_s"] for row in rows], atol=1e-6)
     with open(out / "clip_track.openface.csv", newline="") as fh:
-        assert [row["success"] for row in csv.DictReader(fh)] == ["1", "1", "1"]
+        assert [row["success"] for row in csv.DictReader(fh, skipinitialspace=True)] == ["1", "1", "1"]
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--columns", "tiny"])
     assert r.exit_code != 0 and "--columns must be long or short" in str(r.exception)

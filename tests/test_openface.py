@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 
 import numpy as np
 import pytest
@@ -120,7 +121,7 @@ def test_pose_r_is_openfaces_convention(model, angles):
     assert k == pytest.approx(90.0 / 0.94, rel=1e-3)
     assert (row["pose_Tx"], row["pose_Ty"]) == pytest.approx((0.3 * k, -0.2 * k), abs=3.0)
     assert row["pose_Tz"] == pytest.approx(10.0 * k, rel=0.03)
-    assert row["success"] == 1 and row["x_30"] == round(pts[30, 0], 3) and row["y_8"] == round(pts[8, 1], 3)
+    assert row["success"] == 1 and row["x_30"] == pts[30, 0] and row["y_8"] == pts[8, 1]
 
 
 def test_openface_euler_inverts_rx_ry_rz():
@@ -159,10 +160,13 @@ def test_fit_openface_writes_the_header(model, shared_dir, tmp_path):
     pts = shared_dir / "images" / "image_0010.pts"
     assert main(["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "-o", str(tmp_path),
                  "--openface"]) == 0
-    with open(tmp_path / "image_0010.openface.csv", newline="") as fh:
-        rows = list(csv.reader(fh))
-    assert rows[0] == EXPECTED and len(rows) == 2
+    lines = (tmp_path / "image_0010.openface.csv").read_text().splitlines()
+    assert lines[0] == ", ".join(EXPECTED) and len(lines) == 2  # OpenFace's header, ", " between names
+    rows = list(csv.reader(lines, skipinitialspace=True))
     row = dict(zip(rows[0], rows[1], strict=True))
-    assert row["success"] == "1" and 0 < float(row["confidence"]) <= 1
+    assert lines[1].startswith("1, 0, 0.000, 0.") and row["success"] == "1" and 0 < float(row["confidence"]) <= 1
+    assert re.fullmatch(r"-?\d+\.\d", row["pose_Tz"]) and re.fullmatch(r"-?\d+\.\d{3}", row["pose_Rx"])
+    assert re.fullmatch(r"\d\.\d\d", row["AU45_r"]) and row["AU45_c"] in ("0.0", "1.0")
+    assert re.fullmatch(r"\d+\.\d", row["x_0"])
     assert all(0 <= float(row[f"AU{a:02d}_r"]) <= 5 for a in AU_MEASURES)
     assert main(["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "--openface"]) == 2

@@ -19,7 +19,7 @@ from candidefit.model.candide import CandideModel
 if TYPE_CHECKING:
     from candidefit.photo.pipeline import FaceFit
 
-__all__ = ["OPENFACE_AUS_R", "OPENFACE_AUS_C", "openface_header", "openface_columns", "openface_row",
+__all__ = ["OPENFACE_AUS_R", "OPENFACE_AUS_C", "openface_header", "openface_columns", "openface_row", "openface_csv",
            "openface_euler", "openface_confidence", "au_intensities", "mm_per_unit", "AU_MEASURES",
            "BIOCULAR_WIDTH_MM"]
 
@@ -156,7 +156,8 @@ def openface_confidence(face: FaceFit) -> float:
 
 def openface_row(model: CandideModel, columns: Sequence[str], frame: int, time_s: float, face: FaceFit | None,
                  face_id: int = 0, animation: np.ndarray | None = None) -> dict[str, Any]:
-    """One OpenFace row (keyed by ``columns``, :func:`openface_columns`): ``frame`` 1-based; a frame
+    """One OpenFace row (keyed by ``columns``, :func:`openface_columns`; numbers, written by
+    :func:`openface_csv`): ``frame`` 1-based; a frame
     without a face, or a fit without a head pose, as OpenFace writes a failed frame (``success`` 0,
     every value 0); ``animation`` overrides the result's actions (smoothed)."""
     out: dict[str, Any] = dict.fromkeys(columns, 0)
@@ -168,14 +169,43 @@ def openface_row(model: CandideModel, columns: Sequence[str], frame: int, time_s
     R = rotation_from_euler(r.pose.yaw, r.pose.pitch, r.pose.roll) @ R_FRONTAL
     rx, ry, rz = openface_euler(R)
     tx, ty, tz = (float(v) * mm_per_unit(model) for v in r.pose.translation)
-    out.update(confidence=round(openface_confidence(face), 3), success=1, pose_Tx=round(tx, 3),
-               pose_Ty=round(ty, 3), pose_Tz=round(tz, 3), pose_Rx=round(rx, 6), pose_Ry=round(ry, 6),
-               pose_Rz=round(rz, 6))
+    out.update(confidence=openface_confidence(face), success=1, pose_Tx=tx, pose_Ty=ty, pose_Tz=tz, pose_Rx=rx,
+               pose_Ry=ry, pose_Rz=rz)
     if "x_0" in out and face.scheme == "ibug68":
         for i, (x, y) in enumerate(np.asarray(face.landmarks, dtype=float)[:68]):
-            out[f"x_{i}"], out[f"y_{i}"] = round(float(x), 3), round(float(y), 3)
+            out[f"x_{i}"], out[f"y_{i}"] = float(x), float(y)
     a = r.parameters.a if animation is None else animation
     for au, v in au_intensities(model, a).items():
-        out[f"AU{au:02d}_r"] = round(v, 2)
+        out[f"AU{au:02d}_r"] = v
         out[f"AU{au:02d}_c"] = int(v >= PRESENT_FROM)
     return out
+
+
+def _decimals(column: str) -> int | None:
+    """OpenFace's fixed decimals of a column (RecorderCSV), None for its integers."""
+    if column in ("frame", "face_id", "success"):
+        return None
+    if column.startswith(("pose_T", "x_", "y_")) or column.endswith("_c"):
+        return 1
+    if column in ("confidence",) or column.endswith("_r"):
+        return 2
+    return 3  # timestamp, pose_R*
+
+
+def openface_csv(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    """The CSV text as OpenFace 2.0 writes it: ``", "`` between fields, its fixed decimals per column.
+
+    >>> print(openface_csv([{"frame": 1, "face_id": 0, "timestamp": 0.0, "confidence": 0.876, "success": 1,
+    ...                      "pose_Rx": 0.12345, "AU45_r": 1.5, "AU45_c": 1}],
+    ...                    ["frame", "face_id", "timestamp", "confidence", "success", "pose_Rx", "AU45_r", "AU45_c"]))
+    frame, face_id, timestamp, confidence, success, pose_Rx, AU45_r, AU45_c
+    1, 0, 0.000, 0.88, 1, 0.123, 1.50, 1.0
+    <BLANKLINE>
+    """
+    digits = [_decimals(c) for c in columns]
+    lines = [", ".join(columns)]
+    for row in rows:
+        lines.append(", ".join(str(int(row[c])) if d is None else f"{float(row[c]):.{d}f}"
+                               for c, d in zip(columns, digits, strict=True)))
+    return "\n".join(lines) + "\n"
+

@@ -192,12 +192,11 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
 def openface_text(fit: ImageFit, model: CandideModel) -> str:
     """OpenFace 2.0's CSV of a photo (:mod:`candidefit.photo.openface`): one row per face (``frame``
     1, ``face_id`` its index, ``timestamp`` 0), or one failed row without a face."""
-    from candidefit.io.tablefiles import csv_text
-    from candidefit.photo.openface import openface_columns, openface_row
+    from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 
     columns = openface_columns(fit.faces[0].scheme if fit.faces else "ibug68")
     faces: list[FaceFit | None] = list(fit.faces) or [None]
-    return csv_text([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
+    return openface_csv([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
 
 
 def _write_file(files: FileSet, fname: str, data: bytes) -> str:

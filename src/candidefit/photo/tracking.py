@@ -20,11 +20,11 @@ from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
-from candidefit.io.tablefiles import csv_text, have_pyarrow, write_table_files
+from candidefit.io.tablefiles import have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.photo.openface import openface_columns, openface_row
+from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
 from candidefit.photo.rows import frame_row, table_columns
@@ -427,7 +427,7 @@ class _TrackExports:
         write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
         files["table"] = [str(out_dir / n) for n in names]
         if self.openface:
-            text = csv_text(*openface)
+            text = openface_csv(*openface)
             files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
         if self.gltf:
             files["gltf"] = None
