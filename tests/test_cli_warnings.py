@@ -176,8 +176,10 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
     assert main(["track", str(clip), "-o", str(tmp_path / "out"), "--no-progress", "--no-video",
                  "--method", "A6-WP", "--no-warm-start"]) == 0
     warnings = _lines(capsys.readouterr().err, "warning")
+    # and the track's own warning naming the frames whose mesh folds (A6-WP has no fold prior)
     assert warnings == [f"candidefit: warning: {clip}: sanity-check warnings on 2 of 4 frames "
-                        "(landmarks_outside_image 1, no_head_pose 2)"]
+                        "(landmarks_outside_image 1, no_head_pose 2)",
+                        "candidefit: warning: the fitted mesh folds (e_flip > 0) on 3 of 4 frames (0, 2, 3)"]
 
 
 def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, tmp_path, monkeypatch, capsys):

@@ -214,7 +214,7 @@ def test_a_track_names_its_folded_frames():
 
     rows = [{"frame": k, "e_flip": e} for k, e in enumerate([0, 2, None, 1, 0])]
     assert _track_warnings([], [], rows) == [
-        "the fitted mesh folds (e_flip > 0) on 2 of 5 frames (1, 3): their results carry mesh_folded"]
+        "the fitted mesh folds (e_flip > 0) on 2 of 5 frames (1, 3)"]
     assert _track_warnings([], [], rows[:1]) == []
 
 

@@ -458,8 +458,8 @@ class Fitter:
         with the fold hinge added to Eq. 9 (``normals-hinge``, :data:`UNFOLD_HINGE_WEIGHT`): Eq. 9
         saturates on a turned triangle (its gradient vanishes at 180°), so a sliver triangle
         (CANDIDE-3's 164, 173, 179 beside the outer eye corners) that a small lid or eyeball motion
-        turned stays turned. The refit is kept when it has fewer folded triangles
-        (docs/estimator.md, "Folds")."""
+        turned stays turned. The refit is kept when it has fewer folded triangles, with its own cost
+        history (docs/estimator.md, "Folds")."""
         if self._hinge is None:
             self._hinge = problem.setup.prior.term("normals-hinge", hinge_weight=UNFOLD_HINGE_WEIGHT)
         p0 = problem.p0.copy()
@@ -469,9 +469,7 @@ class Fitter:
         measured2 = _measures(again, state2)
         if not measured2[2][1] < measured[2][1]:
             return state, measured
-        state2 = replace(state2, history=list(state.history) + list(state2.history[1:]),
-                         iterations=state.iterations + state2.iterations)
-        return state2, measured2
+        return replace(state2, iterations=state.iterations + state2.iterations), measured2  # the refit's costs
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""

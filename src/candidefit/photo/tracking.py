@@ -395,8 +395,7 @@ def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
     folded = [str(r["frame"]) for r in rows if (r.get("e_flip") or 0) > 0]
     if folded:
         caught.append(f"the fitted mesh folds (e_flip > 0) on {len(folded)} of {len(rows)} frames "
-                      f"({', '.join(folded[:10])}{', ...' if len(folded) > 10 else ''}): their results carry "
-                      "mesh_folded")
+                      f"({', '.join(folded[:10])}{', ...' if len(folded) > 10 else ''})")
     return caught
 
 
