@@ -137,8 +137,8 @@ GltfOpt = typer.Option(
 )
 OpenFaceOpt = typer.Option(
     False, "--openface",
-    help="Also write OpenFace 2.0's CSV: FeatureExtraction's columns that CANDIDE-3 fills, in its names, order "
-         "and units (NAME.openface.csv; track: NAME_track.openface.csv; docs/formats.md).",
+    help="Also write OpenFace 2.0's CSV, FeatureExtraction's columns that CANDIDE-3 fills in its names, order and "
+         "units (docs/formats.md): NAME.openface.csv, with track NAME_track.openface.csv",
 )
 MeshFrameOpt = typer.Option(
     "y-up", "--mesh-frame",
