@@ -86,9 +86,10 @@ def _expected_status(sig: int) -> set[int]:
 
 def _without_fit_warnings(stderr: str) -> list[str]:
     """The lines of ``stderr`` but the sanity-check warnings of the fits (``candidefit: warning:
-    PATH: face K: code: ...`` and track's ``sanity-check warnings on N of M frames``)."""
+    PATH: face K: code: ...``, track's ``sanity-check warnings on N of M frames`` and its folded frames)."""
     return [ln for ln in stderr.splitlines()
-            if not (ln.startswith("candidefit: warning: ") and (": face " in ln or "sanity-check warnings" in ln))]
+            if not (ln.startswith("candidefit: warning: ")
+                    and (": face " in ln or "sanity-check warnings" in ln or "the fitted mesh folds" in ln))]
 
 
 def _check_interrupted_message(stderr: str, sig: int) -> None:
