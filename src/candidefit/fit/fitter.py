@@ -45,8 +45,11 @@ MIN_RELATIVE_SPREAD = 1e-6
 #: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
 #: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
 REFERENCE_RADIUS_PX = 50.0
-#: The fold hinge's weight β of a folded fit's refit (:meth:`Fitter._unfold`; the hinge prior's default).
-UNFOLD_HINGE_WEIGHT = 100.0
+#: The fold hinge's weights β of a folded fit's refits, in turn (:meth:`Fitter._unfold`; the first is
+#: the hinge prior's default).
+UNFOLD_HINGE_WEIGHTS = (100.0, 1000.0)
+#: A refit is kept only if its landmark error (mean squared) is at most this times the folded fit's.
+UNFOLD_MAX_MSE_RATIO = 2.5
 
 def _real_array(value, name: str) -> np.ndarray:
     """``value`` as a float array: real numbers only (floats, or integers of at least 16 bits);
@@ -269,7 +272,7 @@ class Fitter:
         self.term = self._prepared[False].setup.prior.term(self.options.prior,
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
-        self._hinge: Any = None  # the prior term of :meth:`_unfold`, made at its first use
+        self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -455,21 +458,27 @@ class Fitter:
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
         """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
         shape, no action, the camera estimated: a warm start from a folded frame stays folded)
-        with the fold hinge added to Eq. 9 (``normals-hinge``, :data:`UNFOLD_HINGE_WEIGHT`): Eq. 9
-        saturates on a turned triangle (its gradient vanishes at 180°), so a sliver triangle
-        (CANDIDE-3's 164, 173, 179 beside the outer eye corners) that a small lid or eyeball motion
-        turned stays turned. The refit is kept when it has fewer folded triangles, with its own cost
-        history (docs/estimator.md, "Folds")."""
-        if self._hinge is None:
-            self._hinge = problem.setup.prior.term("normals-hinge", hinge_weight=UNFOLD_HINGE_WEIGHT)
+        with the fold hinge added to Eq. 9 (``normals-hinge``, each weight of
+        :data:`UNFOLD_HINGE_WEIGHTS` until one is fold-free): Eq. 9 saturates on a turned triangle
+        (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164, 173, 179 beside the
+        outer eye corners) that a small lid or eyeball motion turned stays turned. The refit with
+        the fewest folded triangles is kept if it has fewer than the fit and a landmark error at most
+        :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost history (docs/estimator.md, "Folds")."""
         p0 = problem.p0.copy()
         p0[problem.setup.n_shape:] = 0.0
-        again = replace(problem, p0=p0, camera0=None, term=self._hinge)
-        state2 = self._run(again)
-        measured2 = _measures(again, state2)
-        if not measured2[2][1] < measured[2][1]:
-            return state, measured
-        return replace(state2, iterations=state.iterations + state2.iterations), measured2  # the refit's costs
+        best, iterations = (state, measured), state.iterations
+        for k, weight in enumerate(UNFOLD_HINGE_WEIGHTS):
+            if len(self._hinges) <= k:
+                self._hinges.append(problem.setup.prior.term("normals-hinge", hinge_weight=weight))
+            again = replace(problem, p0=p0, camera0=None, term=self._hinges[k])
+            state2 = self._run(again)
+            measured2 = _measures(again, state2)
+            iterations += state2.iterations
+            if measured2[2][1] < best[1][2][1] and measured2[1] <= UNFOLD_MAX_MSE_RATIO * measured[1]:
+                best = (state2, measured2)
+            if best[1][2][1] == 0:
+                break
+        return replace(best[0], iterations=iterations), best[1]  # the refit's costs
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure."""
