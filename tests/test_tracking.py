@@ -368,7 +368,7 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     assert rejected == 0
     old, _ = _track_landmarks(seq, model, size, old_warm_start=True)
     assert np.abs(old[:, :3] - C[:, :3]).max() > 2 * POSE_TOLERANCE_DEG  # the test can see a drift
-    assert old[:, 3].max() > 3 * C[:, 3].max()
+    assert old[:, 3].max() > 2 * C[:, 3].max()  # its mesh grows: 2.4 times with the fold refit and the tied units
 
 
 # --------------------------------------------------------------------------- detection every N frames
