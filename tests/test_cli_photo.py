@@ -151,7 +151,9 @@ def test_fit_landmarks_with_the_normals_hinge_prior(shared_dir):
     assert hinge.code == 0 and paper.code == 0, hinge.stderr + paper.stderr
     h, p = json.loads(hinge.stdout)["faces"][0], json.loads(paper.stdout)["faces"][0]
     assert h["e_flip"] == 0 and h["lambda_t"] == 3
-    assert h["mse_px2"] != p["mse_px2"]  # the option reaches the solver
+    assert h["options"]["prior"] == "normals-hinge" and p["options"]["prior"] == "normals"
+    # the option reaches the solver (where Eq. 9 alone folds, its refit with the hinge takes more iterations)
+    assert (h["mse_px2"], h["iterations"]) != (p["mse_px2"], p["iterations"])
 
 
 @pytest.mark.parametrize("args, message", [
