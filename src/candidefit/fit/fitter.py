@@ -457,20 +457,22 @@ class Fitter:
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
         """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
-        shape, no action, the camera estimated: a warm start from a folded frame stays folded)
-        with the fold hinge added to Eq. 9 (``normals-hinge``, each weight of
-        :data:`UNFOLD_HINGE_WEIGHTS` until one is fold-free): Eq. 9 saturates on a turned triangle
-        (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164, 173, 179 beside the
-        outer eye corners) that a small lid or eyeball motion turned stays turned. The refit with
-        the fewest folded triangles is kept if it has fewer than the fit and a landmark error at most
-        :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost history (docs/estimator.md, "Folds")."""
+        shape, no action, the camera estimated: a warm start from a folded frame stays folded), by
+        Eq. 9 alone when the fit was warm-started, then with the fold hinge added (``normals-hinge``,
+        each weight of :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free: Eq. 9 saturates on
+        a turned triangle (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164,
+        173, 179 beside the outer eye corners) that a small lid or eyeball motion turned stays
+        turned. The refit with the fewest folded triangles is kept if it has fewer than the fit and
+        a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost
+        history (docs/estimator.md, "Folds")."""
         p0 = problem.p0.copy()
         p0[problem.setup.n_shape:] = 0.0
+        warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
+        if not self._hinges:
+            self._hinges = [problem.setup.prior.term("normals-hinge", hinge_weight=w) for w in UNFOLD_HINGE_WEIGHTS]
         best, iterations = (state, measured), state.iterations
-        for k, weight in enumerate(UNFOLD_HINGE_WEIGHTS):
-            if len(self._hinges) <= k:
-                self._hinges.append(problem.setup.prior.term("normals-hinge", hinge_weight=weight))
-            again = replace(problem, p0=p0, camera0=None, term=self._hinges[k])
+        for term in ([problem.term] if warm else []) + self._hinges:
+            again = replace(problem, p0=p0, camera0=None, term=term)
             state2 = self._run(again)
             measured2 = _measures(again, state2)
             iterations += state2.iterations
