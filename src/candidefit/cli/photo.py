@@ -88,6 +88,8 @@ def _input_error(source, exc: Exception) -> str:
 
 MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "
                             "(OpenCV).")
+OpenFaceOpt = typer.Option(False, "--openface", help="Also write OpenFace 2.0's CSV: FeatureExtraction's columns "
+                           "that CANDIDE-3 fills, in its names, order and units (docs/formats.md).")
 
 
 class _Tally:
@@ -151,6 +153,7 @@ def fit(
     json_out: bool = JsonOpt,
     gltf: bool = typer.Option(False, "--gltf", help="Also write NAME_face{k}.morph.glb (units as morph targets)."),
     mesh_frame: str = MeshFrameOpt,
+    openface: bool = OpenFaceOpt,
 ):
     """Fit CANDIDE-3 to the faces in photos (detected), or to given landmarks.
 
@@ -169,9 +172,10 @@ def fit(
     options = fitting.options()
     m = load_model(model)
     _check_scheme(scheme, m)
-    out_dir = _fit_output_dir(output, images, image, gltf)
+    out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
-    job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame)
+    job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
+                    openface=openface)
     inputs: list = images if images else [None]
     note_cold_kernels()
     fit_kw: dict = dict(landmarks=landmarks, scheme=scheme, options=options, image_size=image_size,
@@ -223,14 +227,16 @@ def _check_scheme(scheme: str, model) -> None:
         raise InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
-def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, gltf: bool) -> Path | None:
+def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
     """The folder ``fit`` writes into, checked (an unwritable folder: one line, nothing done, exit
-    2): ``-o``, else the current folder for IMAGE arguments, else none (nothing written)."""
+    2): ``-o``, else the current folder for IMAGE arguments, else none (nothing written; refused
+    with the flag ``needs`` that writes files)."""
     from candidefit.photo.outputs import check_output_dir
 
     out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
-    if gltf and out_dir is None:
-        raise InputError("--gltf writes NAME_face{k}.morph.glb: give the folder with -o DIR")
+    if needs is not None and out_dir is None:
+        what = "NAME_face{k}.morph.glb" if needs == "--gltf" else "NAME.openface.csv"
+        raise InputError(f"{needs} writes {what}: give the folder with -o DIR")
     if out_dir is not None:
         check_output_dir(out_dir)
     return out_dir
@@ -293,7 +299,8 @@ class _PhotoJob(_Tally):
             stdout_line(_face_line(k, face))
         if self.out_dir is not None:
             o = entry["outputs"]
-            stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o["overlay"],
+            stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
+                                                                 o["overlay"],
                                                                  o["json"]] if p))
 
 
@@ -329,7 +336,7 @@ def track(
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
     columns: str = typer.Option("long", "--columns", help="Column names: long (yaw_deg) or short (SU0, AUV11)."),
-    openface: bool = typer.Option(False, "--openface", help="Also write NAME_track.openface.csv (OpenFace columns)."),
+    openface: bool = OpenFaceOpt,
     gltf: bool = typer.Option(False, "--gltf", help="Also write NAME_track.glb (a keyframe per frame)."),
 ):
     """Fit every frame of videos; write a per-frame table and an overlay video."""

@@ -47,6 +47,11 @@ MIN_RELATIVE_SPREAD = 1e-6
 #: RMS radius (pixels) of the feature points of the reference face that ``λ_t`` refers to
 #: (a face of MUCT size, as in the paper); see :func:`effective_lambda`.
 REFERENCE_RADIUS_PX = 50.0
+#: The fold hinge's weights β of a folded fit's refits, in turn (:meth:`Fitter._unfold`; the first is
+#: the hinge prior's default).
+UNFOLD_HINGE_WEIGHTS = (100.0, 1000.0)
+#: A refit is kept only if its landmark error (mean squared) is at most this times the folded fit's.
+UNFOLD_MAX_MSE_RATIO = 2.5
 
 def _real_array(value, name: str) -> np.ndarray:
     """``value`` as a float array (a copy) of floats or integers of 16 bits or more, else InputError naming ``name``."""
@@ -257,6 +262,7 @@ class Fitter:
         self.term = self._prepared[False].setup.prior.term(self.options.prior,
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
+        self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -431,6 +437,8 @@ class Fitter:
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
+            if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
+                state, measured = self._unfold(problem, state, measured)
             se = standard_errors(self._with_shape_free(problem), state,
                                  self.model.shape_unit_ids + self.model.animation_unit_ids)
         return _outcome(problem, state, measured, numeric, t_start, posed.rho)._replace(standard_errors=se)
@@ -442,6 +450,33 @@ class Fitter:
         if np.any(problem.setup.free < problem.setup.n_shape):
             return problem
         return replace(problem, setup=self._prepared_for(False).setup)
+
+    def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
+        """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
+        shape, no action, the camera estimated: a warm start from a folded frame stays folded), by
+        Eq. 9 alone when the fit was warm-started, then with the fold hinge added (``normals-hinge``,
+        each weight of :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free: Eq. 9 saturates on
+        a turned triangle (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164,
+        173, 179 beside the outer eye corners) that a small lid or eyeball motion turned stays
+        turned. The refit with the fewest folded triangles is kept if it has fewer than the fit and
+        a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost
+        history (docs/estimator.md, "Folds")."""
+        p0 = problem.p0.copy()
+        p0[problem.setup.n_shape:] = 0.0
+        warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
+        if not self._hinges:
+            self._hinges = [problem.setup.prior.term("normals-hinge", hinge_weight=w) for w in UNFOLD_HINGE_WEIGHTS]
+        best, iterations = (state, measured), state.iterations
+        for term in ([problem.term] if warm else []) + self._hinges:
+            again = replace(problem, p0=p0, camera0=None, term=term)
+            state2 = self._run(again)
+            measured2 = _measures(again, state2)
+            iterations += state2.iterations
+            if measured2[2][1] < best[1][2][1] and measured2[1] <= UNFOLD_MAX_MSE_RATIO * measured[1]:
+                best = (state2, measured2)
+            if best[1][2][1] == 0:
+                break
+        return replace(best[0], iterations=iterations), best[1]  # the refit's costs
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure (the tests replace it to inject failures)."""
