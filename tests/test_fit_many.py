@@ -221,3 +221,22 @@ def test_a_terminated_pool_leaves_no_executor_thread():
     assert not pool.running
     assert len(ours) == 1 and not any(t.is_alive() for t in ours) and managers() <= before
     assert not set(pool.pids) & _children() and _children() <= children
+
+
+def test_terminating_workers_ends_a_read_of_a_partial_result():
+    """A worker killed while writing its result leaves a partial message in the result pipe; the
+    executor's manager thread reading it must still end when the workers are terminated (it waited
+    for ever before, and the interpreter with it at exit; Ctrl-C during fit_many took 5 s)."""
+    import os
+    import struct
+    from concurrent.futures import ProcessPoolExecutor
+
+    from candidefit.util.workers import _terminate_workers
+
+    ex = ProcessPoolExecutor(1)
+    assert ex.submit(int, "1").result() == 1  # started: the manager thread reads the result pipe
+    manager = ex._executor_manager_thread
+    os.write(ex._result_queue._writer.fileno(), struct.pack("!i", 1 << 20) + b"partial")  # 1 MiB announced
+    t0 = time.monotonic()
+    _terminate_workers(ex)
+    assert not manager.is_alive() and time.monotonic() - t0 < 3

@@ -341,6 +341,7 @@ def _terminate_workers(ex: ProcessPoolExecutor) -> None:
     # an "Exception ignored ... Bad file descriptor" traceback after Ctrl-C: wait for it below
     # (taken now: shutdown() forgets it).
     manager = getattr(ex, "_executor_manager_thread", None)
+    results = getattr(ex, "_result_queue", None)  # taken now too: shutdown() forgets it
     terminate = getattr(ex, "terminate_workers", None)
     if terminate is not None:
         terminate()
@@ -351,5 +352,11 @@ def _terminate_workers(ex: ProcessPoolExecutor) -> None:
         ex.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.join(timeout=2)
+    # A worker killed while writing its result leaves a partial message that the manager thread
+    # then waits on for ever (and, at exit, the interpreter with it): the parent never writes to the
+    # result pipe, so closing its end gives that read an EOF once the workers are gone.
+    writer = getattr(results, "_writer", None)
+    if writer is not None and not writer.closed:
+        writer.close()
     if manager is not None and manager is not threading.current_thread():
         manager.join(timeout=5)
