@@ -5,11 +5,13 @@ errors once and naming their flag, the same keys in the written JSON and on stdo
 from __future__ import annotations
 
 import json
+from importlib.util import find_spec
 from pathlib import Path
 
 import pytest
 
 from candidefit.cli.app import main
+from conftest import SHARED_DIR
 
 
 def _errors(err: str) -> list[str]:
@@ -154,7 +156,8 @@ def test_detection_options_are_checked_also_with_landmarks(shared_dir, tmp_path,
 
 @pytest.mark.parametrize("args, message", [
     (["evaluate", "prior", "--lambda", "nan"], "No such option: --lambda (see 'candidefit evaluate prior --help')"),
-    (["evaluate", "muct", "--variants", "bogus"], "--variants: unknown variant 'bogus'; choose from"),
+    (["evaluate", "muct", "--muct", SHARED_DIR / "muct" / "muct68.csv", "--variants", "bogus"],
+     "--variants: unknown variant 'bogus'; choose from"),
     (["evaluate", "aflw2000", "--trials", 3], "No such option: --trials"),
     (["bench", "--detector", "dlib"], "No such option: --detector (see 'candidefit bench --help')"),
     (["bench", "--faces", 3, "video", "clip.mp4"], "--faces: an option of 'bench' itself, not of 'bench video'"),
@@ -197,9 +200,10 @@ def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys)
         "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
         "set is now a subcommand: 'candidefit evaluate --help')"]
     code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
-    assert (code, out) == (2, "") and err.splitlines() == [
-        "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'",
-        f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
+    assert (code, out) == (2, "")
+    assert err.splitlines()[0] == "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'"
+    if find_spec("mediapipe") is not None:  # without it, the detector is refused first
+        assert err.splitlines()[1:] == [f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
 
 
 def test_stdout_lines_escape_odd_file_names(shared_dir, tmp_path, capsys):

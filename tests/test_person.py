@@ -203,6 +203,8 @@ def test_identity_transfer_without_whole_shots_is_empty():
 def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, capsys):
     import json
 
+    pytest.importorskip("dlib", reason="fit IMAGE detects faces: dlib ('detect' extra)")
+
     from candidefit.cli.app import main
 
     photos = [shared_dir / "images" / n for n in ("einstein.jpg", "obama.jpg")]

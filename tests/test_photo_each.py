@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import pytest
 
-from candidefit.errors import InputError
-from candidefit.photo.each import fit_each
-from candidefit.photo.pipeline import ImageFit
+pytest.importorskip("cv2", reason="fit_each reads photos: OpenCV ('detect' extra)")
+
+from candidefit.errors import InputError  # noqa: E402
+from candidefit.photo.each import fit_each  # noqa: E402
+from candidefit.photo.pipeline import ImageFit  # noqa: E402
 
 
 def test_each_input_gives_its_fit_or_its_error(shared_dir, model, tmp_path):

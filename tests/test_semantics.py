@@ -110,8 +110,8 @@ def test_blink_response_counts_raised_frames_and_the_lag():
     assert blink_response(np.ones(10), np.zeros(10))["raised_pct"] is None
 
 
-def test_muct_signs_of_the_key_units_within_subject(model):
-    out = muct_semantics(model, faces=150)
+def test_muct_signs_of_the_key_units_within_subject(model, shared_dir):
+    out = muct_semantics(model, faces=150, muct=shared_dir / "muct" / "muct68.csv")
     rep, paper = out["reported"], out["fitted"]
     assert out["subjects"] == 10
     assert rep["AUV6"]["spearman"] <= -0.6 and rep["AUV6"]["meets_target"]  # eyes closed against the lid gap

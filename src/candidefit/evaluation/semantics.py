@@ -272,13 +272,13 @@ def _fit_figures(results: list[FitResult]) -> dict:
 
 
 def muct_semantics(model: CandideModel, faces: int | None = None,
-                   progress: Callable[[int, int | None], None] | None = None) -> dict:
+                   progress: Callable[[int, int | None], None] | None = None, muct=None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
     images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``)."""
     from candidefit.evaluation.muct_data import read_muct
 
     scheme = get_scheme("muct68", model)
-    data = read_muct(None, scheme, warn=lambda line: None)
+    data = read_muct(muct, scheme, warn=lambda line: None)
     chosen = data.faces[:faces] if faces is not None else data.faces
     subjects = np.array([f.info.subject for f in chosen])
     out: dict = {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68"}

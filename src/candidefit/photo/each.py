@@ -18,8 +18,8 @@ def fit_each(inputs: Sequence, detector=None, then: Callable[[int, Any], Any] | 
 
     ``fit_kwargs`` go to every ``fit_image`` call (``model=``, ``options=``, ``search=`` ...).
 
-    >>> [(path, str(outcome)) for path, outcome in fit_each(["missing.jpg"])]
-    [('missing.jpg', 'missing.jpg: image file not found')]
+    >>> [(path, type(outcome).__name__) for path, outcome in fit_each(["missing.jpg"])]
+    [('missing.jpg', 'InputError')]
     """
     from dataclasses import replace
 
