@@ -217,9 +217,15 @@ def track_video(
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
         loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model))
-        out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
-        expected = total if max_frames is None else min(total or max_frames, max_frames)
-        interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
+        out = None
+        try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
+            out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
+            expected = total if max_frames is None else min(total or max_frames, max_frames)
+            interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
+        except BaseException:
+            if out is not None:
+                out.fset.discard()
+            raise
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
                  "openface_columns": loop.openface_columns}
@@ -454,8 +460,12 @@ class _TrackWriter:
         self.columns = table_columns(exports.model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                             previous=[f"{stem}_track.partial.json"])
-        self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
-                                          shown_as=out_dir / f"{stem}_overlay.mp4") if write_video else None)
+        try:
+            self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
+                                              shown_as=out_dir / f"{stem}_overlay.mp4") if write_video else None)
+        except BaseException:  # a signal or an error after the temporary file was made
+            self.fset.discard()
+            raise
 
     def open(self) -> None:
         """Open the overlay video."""
