@@ -82,6 +82,21 @@ def test_batch_rows_carry_se_columns(model):
     assert ok["AUV11_se"] == pytest.approx(r.parameters.standard_errors["AUV11"]) and np.isnan(failed["AUV11_se"])
 
 
+def test_calibration_table_is_package_data():
+    """The calibration is read from the package's se_calibration.json: five scheme/method tables of
+    (a, b) float pairs, the values the generator wrote (ibug68's AUV0)."""
+    from importlib.resources import files
+
+    from candidefit.fit.se_calibration import SE_CALIBRATION
+
+    assert files("candidefit.fit").joinpath("se_calibration.json").is_file()
+    assert sorted(SE_CALIBRATION) == [f"{s}/DLT-S-lambda" for s in ("ibug49", "ibug68", "mediapipe468",
+                                                                    "mediapipe478", "muct68")]
+    assert SE_CALIBRATION["ibug68/DLT-S-lambda"]["AUV0"] == (0.0059, 0.1259)
+    assert all(isinstance(ab, tuple) and len(ab) == 2 for t in SE_CALIBRATION.values() for ab in t.values())
+    assert calibration("ibug68", "DLT-S-lambda", ("AUV0",))[1].tolist() == [0.1259]
+
+
 def test_se_against_monte_carlo(model):
     """The SEs against the spread of 80 noise draws (1 px) on one face: the uncalibrated σ̂²·H⁻¹
     (a = 1, b = 0; a posterior, the prior's share included) never below the sampling spread and

@@ -2,7 +2,7 @@
 for 90-98% of 200 faces, every estimable unit, 1 px and 3 px noise) and their cost per fit.
 
     .venv/bin/python docs/scripts/se_coverage.py [--faces 200] [--seed 1] [--scheme ibug68]
-    .venv/bin/python docs/scripts/se_coverage.py --calibrate --seed 0   # rewrite fit/se_calibration.py
+    .venv/bin/python docs/scripts/se_coverage.py --calibrate --seed 0   # rewrite fit/se_calibration.json
 
 It prints min/median/max coverage over the units (determined on at least half the faces) per noise
 level, the units outside 90-98%, and ``standard_errors_ms_median`` (CPU time of
@@ -13,7 +13,7 @@ level, the units outside 90-98%, and ``standard_errors_ms_median`` (CPU time of
 from __future__ import annotations
 
 import argparse
-import pprint
+import json
 import time
 from pathlib import Path
 
@@ -27,7 +27,16 @@ from candidefit.fit.fitter import Fitter
 from candidefit.fit.se_calibration import SE_CALIBRATION
 from candidefit.model.lookup import load_model
 
-CALIBRATION_FILE = Path(uncertainty.__file__).with_name("se_calibration.py")
+CALIBRATION_FILE = Path(uncertainty.__file__).with_name("se_calibration.json")
+
+
+def calibration_json(table: dict[str, dict[str, tuple[float, float]]]) -> str:
+    """``table`` as the package data file's JSON: one unit ``"id": [a, b]`` a line, units sorted."""
+    blocks = []
+    for key, units in table.items():
+        rows = ",\n".join(f"  {json.dumps(u)}: [{a!r}, {b!r}]" for u, (a, b) in sorted(units.items()))
+        blocks.append(f"{json.dumps(key)}: {{\n{rows}\n}}")
+    return "{" + ",\n".join(blocks) + "}\n"
 
 
 def cost_ms(model, scheme: str, n: int = 40) -> tuple[float, float]:
@@ -68,9 +77,7 @@ def main() -> None:
     studies = [unit_errors(model, args.scheme, args.faces, args.seed, noise) for noise in (1.0, 3.0)]
     if args.calibrate:
         table = dict(SE_CALIBRATION, **{f"{args.scheme}/DLT-S-lambda": calibrate(studies)})
-        text = CALIBRATION_FILE.read_text().split("SE_CALIBRATION")[0]
-        CALIBRATION_FILE.write_text(text + "SE_CALIBRATION: dict[str, dict[str, tuple[float, float]]] = "
-                                    + pprint.pformat(table, width=110, compact=True) + "\n")
+        CALIBRATION_FILE.write_text(calibration_json(table), encoding="utf-8")
         print(f"wrote {CALIBRATION_FILE} (seed {args.seed}, {args.faces} faces); rerun to see its coverage")
         return
     print(f"{args.scheme}, DLT-S-lambda, {args.faces} synthetic faces, seed {args.seed}")
