@@ -564,3 +564,29 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
     _, where, _ = _run(capsys, ["model", "path", "--model", "link.wfm"])
     expected = str(Path(model_path).resolve())
     assert info.splitlines()[0] == f"CANDIDE-3 model {expected}" and where.splitlines()[-1] == f"using: {expected}"
+
+
+def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch, tmp_path, capsys):
+    """``evaluate semantics`` goes through evaluate's shared _prepare/_run: the table on stdout, with
+    ``-o`` report.md and results.json and one ``wrote 2 files`` line, ``--json`` one object, no progress bar."""
+    import json
+
+    from candidefit.evaluation import semantics
+
+    seen = {}
+
+    def fake_run(model, faces, warn=None):
+        seen["faces"] = faces
+        return {"faces": faces}
+
+    monkeypatch.setattr(semantics, "run_semantics", fake_run)
+    monkeypatch.setattr(semantics, "semantics_table", lambda s: f"| table of {s['faces']} |\n")
+    out = tmp_path / "out"
+    assert main(["evaluate", "semantics", "--faces", "3", "-o", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert seen["faces"] == 3 and captured.out == "| table of 3 |\n"
+    assert captured.err.strip() == f"wrote 2 files to {out}"
+    assert (out / "report.md").read_text().endswith("| table of 3 |\n")
+    assert json.loads((out / "results.json").read_text()) == {"faces": 3}
+    assert main(["evaluate", "semantics", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"faces": None}

@@ -88,36 +88,37 @@ def _data_set(name: str):
     return decorate
 
 
-def _prepare(output: Path | None, model: Path | None, jobs: int):
+def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True):
     """Before the run: refuse an ``-o`` that cannot take the report (a file, an unwritable folder, no
-    matplotlib), load the model, cap ``--jobs`` to the usable CPUs."""
+    matplotlib when it has ``plots``), load the model, cap ``--jobs`` to the usable CPUs."""
     from importlib.util import find_spec
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
 
     if output is not None:
-        if find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
+        if plots and find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
             raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
         check_output_dir(output)
     return load_model(model), capped_to_cpus(jobs, "--jobs")
 
 
-def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show) -> None:
-    """The run of every data set: ``run(progress)`` under a progress bar, ``write(result, output,
-    command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``, or with ``--json``
-    the one JSON object ``summary(result)``."""
+def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show, progress: bool = True) -> None:
+    """The run of every data set: ``run(bar)`` under a progress bar (a silent one without ``progress``),
+    ``write(result, output, command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``,
+    or with ``--json`` the one JSON object ``summary(result)``."""
     from candidefit.util.jsonable import to_jsonable
+    from candidefit.util.paths import shown_path
 
     note_cold_kernels()
-    bar = ProgressBar(label, eta=True, transient=True)
+    bar = ProgressBar(label, eta=True, transient=True, enabled=progress)
     bar(0, None)  # drawn from the start
     with bar:
         result = run(bar)
     if output is not None:
         written = write(result, output, _command_line())
         if not json_out:
-            stderr_line(f"wrote {len(written)} files to {output}")
+            stderr_line(shown_path(f"wrote {len(written)} files to {output}"))
     if json_out:
         print_json(to_jsonable(summary(result)))
     else:
@@ -256,9 +257,11 @@ def semantics(
     output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
 ):
     """The units against their landmark correlates on MUCT and the videos, and the blinks."""
-    from candidefit.cli.semantics import evaluate_semantics
+    from candidefit.evaluation.semantics import run_semantics, semantics_table, write_semantics
 
-    evaluate_semantics(faces, output, json_out, model, _command_line())
+    m = _prepare(output, model, plots=False)[0]
+    _run("evaluate semantics", lambda bar: run_semantics(m, faces, warn=warning_line), write_semantics, output,
+         json_out, lambda s: s, lambda s: typer.echo(semantics_table(s), nl=False), progress=False)
 
 
 def _print_aflw(summary: dict) -> None:
