@@ -88,8 +88,7 @@ def check_scheduler(address: str, timeout: float) -> None:
             raise _NotDask(f"sent something that is not a Dask handshake (a first frame of {n} bytes)")
         _handshake(_recv(sock, n, deadline))
     except TimeoutError:
-        raise _refused(address, f"sent no Dask handshake within {timeout:g} s (not Dask, or not "
-                       "answering)") from None
+        raise _refused(address, f"sent no Dask handshake within {timeout:g} s (not Dask, or not answering)") from None
     except _NotDask as exc:
         raise _refused(address, f"not Dask: it {exc}") from None
     except OSError as exc:

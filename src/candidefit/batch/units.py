@@ -274,8 +274,7 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, f
         base = unit._base(k0 + j, item=item, frame=frame, time_s=time_s, face=j, n_detected=fit.n_detected)
         timing = {"read": fit.timing.get("read"), **face.timing}
         error = None if face.result.finite else "the fit is not finite (NaN or inf)"
-        rows.append(face_row(model, base, face.result, box=face.box, score=face.confidence, timing=timing,
-                             error=error))
+        rows.append(face_row(model, base, face.result, box=face.box, score=face.confidence, timing=timing, error=error))
     return rows
 
 

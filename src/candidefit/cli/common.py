@@ -25,8 +25,7 @@ SCHEMES = "{schemes}"
 #: The plain metavar of each of Typer's type labels (``<float>``, ``<int range>``) in ``--help``.
 _METAVARS = {"float": "FLOAT", "int": "INT", "str": "TEXT", "path": "PATH", "file": "FILE", "dir": "DIR"}
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' "
-                        "finds).")
+ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' finds).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 #: What ``str.splitlines`` breaks a line at, and the other control characters (C0, DEL, C1).

@@ -331,5 +331,4 @@ def _compare_detectors(images: Path, model, detector: str, json_out: bool) -> No
             for r in out["rows"]]
     headers = ["image", "detector", "faces", "detection s", "landmarks s", "fit s", "landmark error / IOD (points)",
                "rmse px", "e_flip"]
-    console().print(table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)",
-                                    headers, rows))
+    console().print(table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)", headers, rows))

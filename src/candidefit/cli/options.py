@@ -55,8 +55,7 @@ class Fitting:
 class Detection:
     """The detection options as parsed (:func:`shared_options`), checked once (:meth:`check`)."""
 
-    upsample: Annotated[int | None, typer.Option(
-        "--upsample", help="dlib upsampling 0-4 (default: automatic).")] = None
+    upsample: Annotated[int | None, typer.Option("--upsample", help="dlib upsampling 0-4 (default: automatic).")] = None
     cnn: Annotated[bool, typer.Option(
         "--cnn", help="dlib's CNN face detector (more turned faces, ~20x slower).")] = False
     detect_scale: Annotated[str, typer.Option(
@@ -130,8 +129,7 @@ def shared_options(**only: tuple[str, ...]):
 
 
 # the other options of several commands, declared once
-MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels (default 40000000; 0: no "
-                            "limit).")
+MaxPixelsOpt = typer.Option(None, "--max-pixels", help="Refuse photos of more pixels (default 40000000; 0: no limit).")
 AllFacesOpt = typer.Option(False, "--all-faces", help="Fit every face scoring at least --min-score (default: the "
                            "largest).")
 ImageSizeOpt = typer.Option(None, "--image-size", show_default=False, help="Width and height in pixels of landmarks "

@@ -111,8 +111,7 @@ def _shape_file(path: Path, model):
     except (TypeError, ValueError):
         values = np.zeros(0)
     if values.shape != (model.n_shape_units,) or not np.all(np.isfinite(values)):
-        raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)",
-                         path)
+        raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)", path)
     return values
 
 

@@ -494,8 +494,7 @@ def find_demo_images() -> Path:
         candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
     from candidefit.util.paths import shared_dir
 
-    candidates += [shared_dir() / "images",
-                   Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):
             return c

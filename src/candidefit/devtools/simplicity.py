@@ -82,8 +82,7 @@ def api_figures() -> dict[str, int]:
     members = {n for n in dir(FitResult) if not n.startswith("_")}
     if dataclasses.is_dataclass(FitResult):
         members |= {f.name for f in dataclasses.fields(FitResult) if not f.name.startswith("_")}
-    return {"fit_options_fields": len(dataclasses.fields(FitOptions)),
-            "fit_result_public_members": len(members)}
+    return {"fit_options_fields": len(dataclasses.fields(FitOptions)), "fit_result_public_members": len(members)}
 
 
 def words(path: Path) -> int:

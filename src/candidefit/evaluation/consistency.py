@@ -173,8 +173,7 @@ def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
         lost = [names[j] for j, k in enumerate(partner) if k < 0]
         if lost:
             raise ValueError(f"{what} unit(s) without a mirror partner: {', '.join(lost)}")
-        out[what] = (tuple(partner), tuple(sign),
-                     tuple((names[j], names[k]) for j, k in enumerate(partner) if j < k))
+        out[what] = (tuple(partner), tuple(sign), tuple((names[j], names[k]) for j, k in enumerate(partner) if j < k))
     return UnitMirror(out["shape"][0], out["shape"][1], out["animation"][0], out["animation"][1],
                       out["shape"][2], out["animation"][2])
 
@@ -263,8 +262,7 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
     if mirror is not None:
         flip = np.array([r.mirrored for r in rows])
         if flip.any():
-            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))),
-                                        mirror)[0]
+            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
     subj = np.array([r.subject for r in rows])
     units = {}
     iccs: list[float] = []
@@ -327,8 +325,7 @@ def _median(x):
     return float(np.median(x)) if x.size else None
 
 
-def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None,
-                       d_animation=None) -> dict:
+def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None, d_animation=None) -> dict:
     """How far a mirrored face's fit is from the mirrored fit: per pair of copies ``|yaw + yaw′|``,
     ``|roll + roll′|``, ``|pitch − pitch′|`` (degrees) and the RMS of ``(mirror(p) − p′)·d_j`` over
     the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too).

@@ -17,12 +17,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.synthetic import (
-    SyntheticConfig,
-    SyntheticGenerator,
-    face_seeds,
-    max_displacement,
-)
+from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
@@ -162,8 +157,7 @@ class _StudyWorker:
     """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
     Fitters, the two schemes and the three sets of faces."""
 
-    def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path,
-                 n_frontal: int):
+    def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
         from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
 
         self.model = model
@@ -272,8 +266,7 @@ def study_table(study: dict) -> str:
 
 def _special(row: dict) -> bool:
     """A row off a prior's plain λ_t sweep: a continuation, a shape ridge or a set hinge weight."""
-    return (row["lambda_floor"] is not None or bool(row.get("lambda_s"))
-            or row.get("prior_hinge_weight") is not None)
+    return (row["lambda_floor"] is not None or bool(row.get("lambda_s")) or row.get("prior_hinge_weight") is not None)
 
 
 def _plot(study: dict, path: Path) -> None:
@@ -317,8 +310,7 @@ def _plot(study: dict, path: Path) -> None:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0].legend(title="prior (labels: λ_t)")
-    fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and "
-                 "identity consistency")
+    fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and identity consistency")
     fig.tight_layout()
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=110)

@@ -192,8 +192,7 @@ class EvaluationConfig:
             raise InputError(f"muct: {exc.message}", muct, param="muct") from None
         # the options shared with the other data kinds (λ_t, λ_c, jobs, variants) are checked as usual
         checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
-        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
-                       images=None)
+        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
@@ -307,8 +306,7 @@ def _params_of(res) -> dict:
     shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
     anim = np.full(p.a.size, np.nan)
     anim[list(p.estimated_animation)] = p.a[list(p.estimated_animation)]
-    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
-            "animation": tuple(anim.tolist())}
+    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()), "animation": tuple(anim.tolist())}
 
 
 def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
@@ -491,12 +489,7 @@ def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
     """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
     of the data: the file, the skipped rows and the paper-protocol faces among those run."""
-    from candidefit.evaluation.muct_data import (
-        MUCT_IMAGE_SIZE,
-        paper_protocol_faces,
-        read_muct,
-        select_faces,
-    )
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, paper_protocol_faces, read_muct, select_faces
 
     min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
     data = read_muct(config.muct, scheme, min_pairs=min_pairs, warn=warn)

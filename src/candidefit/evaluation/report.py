@@ -74,8 +74,7 @@ def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
                 _fmt(s["e_flipw_mean"]), _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
                 _fmt(s["time_ms_median"])]
         if synthetic:
-            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")),
-                    _fmt(s.get("animation_param_rmse"))]
+            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")), _fmt(s.get("animation_param_rmse"))]
         row.append(f"{s['failed']}/{s['faces']}")
         rows.append(row)
     return headers, rows
@@ -103,8 +102,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
         rows = []
         for v, items in per.items():
             for it in items:
-                sub = ("–" if it["shape_subsets"] is None
-                       else f"{it['shape_subsets']}+{it['animation_subsets']}")
+                sub = ("–" if it["shape_subsets"] is None else f"{it['shape_subsets']}+{it['animation_subsets']}")
                 row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
                 if synthetic:
                     row.append(_fmt(it.get("noise_floor")))
@@ -192,8 +190,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     if groups == [None]:
         per = summary["sweeps"][name]
     else:  # one line per variant and group
-        per = {f"{v} ({g})": items for g in groups
-               for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
+        per = {f"{v} ({g})": items for g in groups for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
     synthetic = summary["data"] == "synthetic"
     n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
@@ -205,8 +202,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
         ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
                                             for it in items], "o-k")
         ax.set_title("number of subsets (SU + AU)")
-    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"),
-              ("e_flip_trial_fraction", "faces with a flip")]
+    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"), ("e_flip_trial_fraction", "faces with a flip")]
     if synthetic:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
     for metric, title in panels:
@@ -580,8 +576,7 @@ def _load_line(summary: dict) -> str:
     cpu, load = summary.get("cpu_time_s"), summary.get("load_average") or {}
     out = "" if cpu is None else f"; CPU time {cpu:.0f} s (this process and its workers)"
     if load.get("start") is not None:
-        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} "
-                "at the end")
+        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} at the end")
     return out
 
 

@@ -283,8 +283,7 @@ class SyntheticGenerator:
         meshes = self._true_meshes(rngs)
         poses = []
         for rng in rngs:  # step 4, from each stream after its accepted draw
-            yaw, pitch, roll = (float(rng.uniform(-r, r)) for r in (cfg.yaw_range, cfg.pitch_range,
-                                                                   cfg.roll_range))
+            yaw, pitch, roll = (float(rng.uniform(-r, r)) for r in (cfg.yaw_range, cfg.pitch_range, cfg.roll_range))
             dist = float(rng.uniform(*cfg.distance_range))
             off = rng.uniform(-cfg.offset_range, cfg.offset_range, 2)
             poses.append((yaw, pitch, roll, dist, off))

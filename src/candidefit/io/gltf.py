@@ -214,8 +214,7 @@ def _animation(lib, blob: _Blob, track: MorphAnimation, k_a: int):
         raise InputError(f"track weights must be finite, {times.size} x {k_a}, got shape {weights.shape}",
                          param="track")
     t_acc = blob.add(times, "SCALAR", minmax=True)
-    samplers = [lib.AnimationSampler(input=t_acc, output=blob.add(weights.ravel(), "SCALAR"),
-                                     interpolation="LINEAR")]
+    samplers = [lib.AnimationSampler(input=t_acc, output=blob.add(weights.ravel(), "SCALAR"), interpolation="LINEAR")]
     channels = [lib.AnimationChannel(sampler=0, target=lib.AnimationChannelTarget(node=0, path="weights"))]
     if track.poses is not None:
         if len(track.poses) != times.size:

@@ -83,8 +83,7 @@ def _pts_points(lines: list, i: int, declared: int, decl_line: int,
                 raise InputError("unexpected '{' inside the point list", path, ln)
             raise InputError(f"expected 'x y' (2 numbers), found {len(parts)} fields: {_show(s)}", path, ln)
         if len(rows) == declared:
-            raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'",
-                             path, ln)
+            raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'", path, ln)
         rows.append((_number(parts[0], path, ln), _number(parts[1], path, ln)))
     return rows, None, i
 

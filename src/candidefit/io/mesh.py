@@ -67,8 +67,7 @@ def _check_arrays(vertices, triangles, vertex_colors):
             raise InputError("triangles must hold whole vertex indices")
     t = t.astype(np.int64)
     if t.size and (t.min() < 0 or t.max() >= len(v)):
-        raise InputError(f"triangles name vertex indices outside 0..{len(v) - 1} "
-                         f"(found {t.min()}..{t.max()})")
+        raise InputError(f"triangles name vertex indices outside 0..{len(v) - 1} " f"(found {t.min()}..{t.max()})")
     c = None
     if vertex_colors is not None:
         c = np.asarray(vertex_colors)
@@ -136,8 +135,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
         uv = np.asarray(uv, dtype=float)
         if uv.shape != (len(v), 2) or not np.all(np.isfinite(uv)):
             raise InputError(f"uv must be a finite ({len(v)}, 2) array, got shape {uv.shape}", param="uv")
-        material = trimesh.visual.material.PBRMaterial(name="face", baseColorFactor=MATERIAL_COLOR,
-                                                       doubleSided=True)
+        material = trimesh.visual.material.PBRMaterial(name="face", baseColorFactor=MATERIAL_COLOR, doubleSided=True)
         mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
     mesh.vertex_normals = _unit_normals(mesh)  # type: ignore[method-assign]  # trimesh: a settable property
     return mesh

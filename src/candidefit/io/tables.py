@@ -145,8 +145,7 @@ def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path 
     naming, missing = missing_columns(columns, model)
     if missing:
         shown = ", ".join(missing[:5]) + (f" … ({len(missing)} in all)" if len(missing) > 5 else "")
-        raise InputError(f"not a candidefit track table of this model ({naming} names): missing columns {shown}",
-                         path)
+        raise InputError(f"not a candidefit track table of this model ({naming} names): missing columns {shown}", path)
     return naming
 
 

@@ -13,12 +13,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 
-__all__ = [
-    "CandideModel",
-    "deform",
-    "fingerprint_of",
-    "lookup_unit",
-]
+__all__ = ["CandideModel", "deform", "fingerprint_of", "lookup_unit"]
 
 
 def fingerprint_of(arrays: Sequence[np.ndarray], texts: Sequence[tuple[str | None, ...] | None] = ()) -> str:

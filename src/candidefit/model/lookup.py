@@ -9,13 +9,7 @@ from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.model.wfm import _read_bytes, parse_wfm, read_wfm
 
-__all__ = [
-    "find_model",
-    "load_model",
-    "install_model",
-    "user_model_path",
-    "MODEL_ENV_VAR",
-]
+__all__ = ["find_model", "load_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
 MODEL_ENV_VAR = "CANDIDEFIT_MODEL"
 MODEL_FILENAME = "candide3.wfm"

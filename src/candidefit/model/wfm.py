@@ -383,8 +383,7 @@ def format_wfm(model: CandideModel) -> str:
     out.append("")
     out += _format_units(model.animation_units, model.animation_unit_names,
                          model.animation_unit_fap_units, "ANIMATION UNITS LIST")
-    out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units,
-                         "SHAPE UNITS LIST")
+    out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units, "SHAPE UNITS LIST")
     for header, vals in (("ANIMATION PARAMETERS", np.asarray(model.animation_parameters)),
                          ("SHAPE PARAMETERS", np.asarray(model.shape_parameters))):
         nz = np.flatnonzero(vals)
