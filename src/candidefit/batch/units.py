@@ -84,8 +84,7 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
         row.update(box_x0=_float(box[0]), box_y0=_float(box[1]), box_x1=_float(box[2]), box_y1=_float(box[3]),
                    score=_float(score), error=error,
                    t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
-                   t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")),
-                   t_pose_s=math.nan)
+                   t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
         if result is None:
             row.update(dict.fromkeys(_RESULT_NAN + tuple(se_columns(model)), math.nan), e_flip=None, converged=None,
                        method=None, warnings=None, **nan_params)

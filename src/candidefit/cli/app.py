@@ -30,14 +30,9 @@ from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.options import LambdaCOpt
 from candidefit.errors import CandidefitError, InputError
 
-app = typer.Typer(
-    name="candidefit",
-    help="Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    cls=HelpGroup,
-)
+app = typer.Typer(name="candidefit",
+                  help="Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces.",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, cls=HelpGroup)
 model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True, cls=HelpGroup)
 app.add_typer(model_app, name="model")
 
@@ -52,10 +47,8 @@ def _print_version(value: bool) -> None:
 
 
 @app.callback()
-def _options(
-    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                 help="Print the version and exit."),
-) -> None:
+def _options(version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                          help="Print the version and exit.")) -> None:
     """Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces."""
 
 

@@ -15,8 +15,7 @@ from candidefit.util.paths import output_folder, shown_path
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "flag_names", "cli_message", "error_line", "warning_line",
            "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
-           "output_kept_only_if_written", "capped_to_cpus",
-           "note_cold_kernels", "interruptible", "printable"]
+           "output_kept_only_if_written", "capped_to_cpus", "note_cold_kernels", "interruptible", "printable"]
 
 #: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
 #: in when the help is shown (no NumPy import at start-up).

@@ -177,16 +177,14 @@ def synthetic(
 
 
 @_data_set("real")
-def real(
-    images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
-                                       "where there are (default ../shared/images)."),
-    no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
-    detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
-                                 "mediapipe."),
-    lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
-    no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
-    json_out: bool = JsonOpt, model: Path | None = ModelOpt,
-):
+def real(images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
+                                            "where there are (default ../shared/images)."),
+         no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
+         detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
+                                      "mediapipe."),
+         lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
+         no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
+         json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """Photos: their .pts annotations and the faces dlib detects."""
     if detector != "dlib":
         from candidefit.evaluation.protocol import EvaluationConfig
@@ -252,10 +250,8 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
 
 
 @_data_set("semantics")
-def semantics(
-    faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
-    output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
-):
+def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
+              output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """The units against their landmark correlates on MUCT and the videos, and the blinks."""
     from candidefit.evaluation.semantics import run_semantics, semantics_table, write_semantics
 

@@ -300,8 +300,7 @@ class _PhotoJob(_Tally):
         if self.out_dir is not None:
             o = entry["outputs"]
             stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
-                                                                 o["overlay"],
-                                                                 o["json"]] if p))
+                                                                o["overlay"], o["json"]] if p))
 
 
 def _frame_bar() -> ProgressBar:

@@ -29,18 +29,8 @@ __all__ = ["LAYERS", "Violation", "layer_of", "imports_of", "check", "main"]
 PACKAGE = "candidefit"
 
 #: The layers, lowest first; a module may import modules of its own layer or of earlier ones.
-LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "_version", "util"),
-    ("model",),
-    ("geometry",),
-    ("io",),
-    ("fit",),
-    ("photo",),
-    ("view",),
-    ("evaluation",),
-    ("batch",),
-    ("cli",),
-)
+LAYERS: tuple[tuple[str, ...], ...] = (("errors", "_version", "util"), ("model",), ("geometry",), ("io",), ("fit",),
+                                       ("photo",), ("view",), ("evaluation",), ("batch",), ("cli",))
 
 _RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 _TOP = len(LAYERS)  # the top-level package: above everything but cli (which it must not import)

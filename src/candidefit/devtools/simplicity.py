@@ -16,17 +16,9 @@ import sys
 from pathlib import Path
 
 SRC = Path("src/candidefit")
-TARGETS = {
-    "src_lines": 20_000,
-    "largest_module_lines": 800,
-    "longest_function_lines": 80,
-    "most_parameters_outside_cli": 10,
-    "functions_over_complexity_15": 0,
-    "fit_options_fields": 12,
-    "fit_result_public_members": 20,
-    "readme_words": 2_000,
-    "user_docs_words": 12_000,
-}
+TARGETS = {"src_lines": 20_000, "largest_module_lines": 800, "longest_function_lines": 80,
+           "most_parameters_outside_cli": 10, "functions_over_complexity_15": 0, "fit_options_fields": 12,
+           "fit_result_public_members": 20, "readme_words": 2_000, "user_docs_words": 12_000}
 
 
 def _functions(tree: ast.AST):
@@ -67,10 +59,9 @@ def code_figures(src: Path = SRC) -> dict[str, object]:
 
 def complexity_over(limit: int = 15, src: Path = SRC) -> list[str]:
     """Functions whose McCabe complexity exceeds ``limit`` (ruff's C901)."""
-    out = subprocess.run(
-        [sys.executable, "-m", "ruff", "check", str(src), "--select", "C901", "--output-format",
-         "concise", "--config", f"lint.mccabe.max-complexity={limit}", "--no-cache"],
-        capture_output=True, text=True, check=False).stdout
+    out = subprocess.run([sys.executable, "-m", "ruff", "check", str(src), "--select", "C901", "--output-format",
+                          "concise", "--config", f"lint.mccabe.max-complexity={limit}", "--no-cache"],
+                         capture_output=True, text=True, check=False).stdout
     return [line for line in out.splitlines() if "C901" in line]
 
 
@@ -94,8 +85,7 @@ def doc_figures(root: Path = Path(".")) -> dict[str, int]:
     """README words and the user docs' words (docs/*.md; research notes and the generated
     CLI reference counted apart)."""
     user = [p for p in sorted((root / "docs").glob("*.md")) if p.name != "cli.md"]
-    return {"readme_words": words(root / "README.md"),
-            "user_docs_words": sum(words(p) for p in user),
+    return {"readme_words": words(root / "README.md"), "user_docs_words": sum(words(p) for p in user),
             "cli_reference_words": words(root / "docs" / "cli.md"),
             "research_words": sum(words(p) for p in (root / "docs" / "research").glob("*.md"))}
 
@@ -105,8 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     over = complexity_over()
-    figures = {**code_figures(), "functions_over_complexity_15": len(over),
-               "complex_functions": over, **api_figures(),
+    figures = {**code_figures(), "functions_over_complexity_15": len(over), "complex_functions": over, **api_figures(),
                **doc_figures()}
     missed = [k for k, limit in TARGETS.items() if int(figures[k]) > limit]  # type: ignore[call-overload]
     if args.json:

@@ -338,12 +338,9 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
     stages = {"decode": decode * n / max(n_decoded, 1), **stages}
     stages["rest"] = max(0.0, wall - sum(stages.values()))
     stages["total"] = wall
-    return {
-        "video": str(video), "frames": n, "frames_with_face": res.n_found,
-        "frame_size": None if first is None else [int(first.shape[1]), int(first.shape[0])],
-        "detector": detector, "detect_scale": getattr(det, "detect_scale", "auto"),
-        "scheme": detector_scheme(detector), "method": method,
-        "seconds": stages,
-        "frames_per_second": {k: (n / v if v > 0 else None) for k, v in stages.items()},
-        "cpu_seconds": cpu, "cpu_frames_per_second": n / cpu if cpu > 0 else None,
-    }
+    return {"video": str(video), "frames": n, "frames_with_face": res.n_found,
+            "frame_size": None if first is None else [int(first.shape[1]), int(first.shape[0])],
+            "detector": detector, "detect_scale": getattr(det, "detect_scale", "auto"),
+            "scheme": detector_scheme(detector), "method": method, "seconds": stages,
+            "frames_per_second": {k: (n / v if v > 0 else None) for k, v in stages.items()},
+            "cpu_seconds": cpu, "cpu_frames_per_second": n / cpu if cpu > 0 else None}

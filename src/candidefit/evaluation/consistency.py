@@ -11,19 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = [
-    "head_pose",
-    "UnitMirror",
-    "FitParams",
-    "vertex_mirror_map",
-    "mirror_unit_pairs",
-    "mirror_parameters",
-    "side_key",
-    "intraclass_correlation",
-    "identity_consistency",
-    "rig_consistency",
-    "mirror_consistency",
-]
+__all__ = ["head_pose", "UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
+           "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency", "mirror_consistency"]
 
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
 
@@ -302,13 +291,10 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
                 pitches.append(s[c].pitch - s[reference].pitch)
         dy, dp = np.array(yaws, float), np.array(pitches, float)
         dy, dp = dy[np.isfinite(dy)], dp[np.isfinite(dp)]
-        pairs[f"{reference}-{c}"] = {
-            "shots": int(dy.size),
-            "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
-            "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
-            "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
-            "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None,
-        }
+        pairs[f"{reference}-{c}"] = {"shots": int(dy.size), "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
+                                     "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
+                                     "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
+                                     "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None}
     ys = [p["yaw_diff_sd_deg"] for p in pairs.values() if p["yaw_diff_sd_deg"] is not None]
     ps = [p["pitch_diff_sd_deg"] for p in pairs.values() if p["pitch_diff_sd_deg"] is not None]
     return {"yaw_sd_deg": float(np.mean(ys)) if ys else None,
@@ -355,11 +341,8 @@ def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=No
         return np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
 
     finite_yaw = yaw[np.isfinite(yaw)]
-    return {"faces": len(both),
-            "yaw_deg_median": _median(yaw),
+    return {"faces": len(both), "yaw_deg_median": _median(yaw),
             "yaw_deg_p90": float(np.percentile(finite_yaw, 90)) if finite_yaw.size else None,
             "yaw_within_1deg_fraction": float(np.mean(finite_yaw <= 1.0)) if finite_yaw.size else None,
-            "roll_deg_median": _median(roll),
-            "pitch_deg_median": _median(pitch),
-            "shape_rms_median": _median(rms(Sm, S1, ds)),
-            "animation_rms_median": _median(rms(Am, A1, da))}
+            "roll_deg_median": _median(roll), "pitch_deg_median": _median(pitch),
+            "shape_rms_median": _median(rms(Sm, S1, ds)), "animation_rms_median": _median(rms(Am, A1, da))}

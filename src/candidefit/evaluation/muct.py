@@ -23,26 +23,13 @@ from candidefit.evaluation.protocol import _pct_lower, estimable_counts
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
 
 #: The paper's MUCT figures (Grasshof et al. 2015, Sec. 4): 104 frontal faces, 49 points.
-PAPER_MUCT: dict[str, Any] = {
-    "faces": 104,
-    "points": 49,
-    "estimable_animation_units": 38,
-    "animation_units": 65,
-    "estimable_shape_units": 12,
-    "shape_units": 14,
-    "mse_px2": {"A6-WP": 98.95, "DLT-S-lambda": 9.42},
-    "e_flip_mean": {"A6-WP": 19.68, "DLT-S-lambda": 1.05},
-}
+PAPER_MUCT: dict[str, Any] = {"faces": 104, "points": 49, "estimable_animation_units": 38, "animation_units": 65,
+                              "estimable_shape_units": 12, "shape_units": 14,
+                              "mse_px2": {"A6-WP": 98.95, "DLT-S-lambda": 9.42},
+                              "e_flip_mean": {"A6-WP": 19.68, "DLT-S-lambda": 1.05}}
 #: The issue's targets for the default estimator on MUCT.
-TARGETS = {
-    "fold_free_all": 0.995,
-    "fold_free_camera": 0.995,
-    "fold_free_frontal": 1.0,
-    "mse_frontal_vs_dlt": 2.0,
-    "mse_below_a6_wp_faces": 0.95,
-    "mirror_yaw_deg_median": 1.0,
-    "seconds_5000_faces_9_variants_jobs2": 300.0,
-}
+TARGETS = {"fold_free_all": 0.995, "fold_free_camera": 0.995, "fold_free_frontal": 1.0, "mse_frontal_vs_dlt": 2.0,
+           "mse_below_a6_wp_faces": 0.95, "mirror_yaw_deg_median": 1.0, "seconds_5000_faces_9_variants_jobs2": 300.0}
 DEFAULT_VARIANT = "DLT-S-lambda"
 WORST_FACES = 5
 
@@ -68,28 +55,23 @@ def variant_stats(recs: Sequence) -> dict:
     flips = np.array([r.e_flip for r in ok], float)
     worst = sorted(ok, key=lambda r: (-r.mse_px2, r.face_name))[:WORST_FACES]
     most_folded = sorted((r for r in ok if r.e_flip > 0), key=lambda r: (-r.e_flip, -r.mse_px2, r.face_name))
-    return {
-        "faces": len(recs),
-        "failed": len(recs) - len(ok),
-        "errors": sorted({r.error for r in recs if not r.ok}),
-        "mse_px2": _f(mse.mean()) if mse.size else None,
-        "mse_px2_median": _f(np.median(mse)) if mse.size else None,
-        "mse_px2_p90": _f(np.percentile(mse, 90)) if mse.size else None,
-        "e_flip_mean": _f(flips.mean()) if flips.size else None,
-        "e_flip_median": _f(np.median(flips)) if flips.size else None,
-        "e_flip_p90": _f(np.percentile(flips, 90)) if flips.size else None,
-        "e_flip_max": int(flips.max()) if flips.size else None,
-        "e_flip_trial_fraction": _f(np.mean(flips > 0)) if flips.size else None,
-        "fold_free_fraction": _f(np.mean(flips == 0)) if flips.size else None,
-        "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
-        "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}
-                              for r in most_folded[:WORST_FACES]],
-        "estimated_animation_units": _mode([r.estimated_animation_units for r in ok]),
-        "estimated_shape_units": _mode([r.estimated_shape_units for r in ok]),
-        "no_pose": int(sum(r.yaw is not None and not np.isfinite(r.yaw) for r in ok)),
-        "time_ms_median": _f(np.median([r.time_ms for r in ok])) if ok else None,
-        "converged_fraction": _f(np.mean([bool(r.converged) for r in ok])) if ok else None,
-    }
+    return {"faces": len(recs), "failed": len(recs) - len(ok), "errors": sorted({r.error for r in recs if not r.ok}),
+            "mse_px2": _f(mse.mean()) if mse.size else None, "mse_px2_median": _f(np.median(mse)) if mse.size else None,
+            "mse_px2_p90": _f(np.percentile(mse, 90)) if mse.size else None,
+            "e_flip_mean": _f(flips.mean()) if flips.size else None,
+            "e_flip_median": _f(np.median(flips)) if flips.size else None,
+            "e_flip_p90": _f(np.percentile(flips, 90)) if flips.size else None,
+            "e_flip_max": int(flips.max()) if flips.size else None,
+            "e_flip_trial_fraction": _f(np.mean(flips > 0)) if flips.size else None,
+            "fold_free_fraction": _f(np.mean(flips == 0)) if flips.size else None,
+            "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
+            "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}
+                                  for r in most_folded[:WORST_FACES]],
+            "estimated_animation_units": _mode([r.estimated_animation_units for r in ok]),
+            "estimated_shape_units": _mode([r.estimated_shape_units for r in ok]),
+            "no_pose": int(sum(r.yaw is not None and not np.isfinite(r.yaw) for r in ok)),
+            "time_ms_median": _f(np.median([r.time_ms for r in ok])) if ok else None,
+            "converged_fraction": _f(np.mean([bool(r.converged) for r in ok])) if ok else None}
 
 
 def _parts(face_name: str) -> MuctName:
@@ -135,13 +117,12 @@ def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> d
         "variants": table, "estimable": estimable, "paper": PAPER_MUCT}
     a, b = block["variants"].get("A6-WP"), block["variants"].get(DEFAULT_VARIANT)
     if a and b:
-        out["reduction"] = {
-            "mse_px2": [a["mse_px2"], b["mse_px2"]],
-            "mse_reduction_pct": _pct_lower(a["mse_px2"], b["mse_px2"]),
-            "e_flip_mean": [a["e_flip_mean"], b["e_flip_mean"]],
-            "e_flip_reduction_pct": _pct_lower(a["e_flip_mean"], b["e_flip_mean"]),
-            "paper_mse_reduction_pct": _pct_lower(98.95, 9.42),
-            "paper_e_flip_reduction_pct": _pct_lower(19.68, 1.05)}
+        out["reduction"] = {"mse_px2": [a["mse_px2"], b["mse_px2"]],
+                            "mse_reduction_pct": _pct_lower(a["mse_px2"], b["mse_px2"]),
+                            "e_flip_mean": [a["e_flip_mean"], b["e_flip_mean"]],
+                            "e_flip_reduction_pct": _pct_lower(a["e_flip_mean"], b["e_flip_mean"]),
+                            "paper_mse_reduction_pct": _pct_lower(98.95, 9.42),
+                            "paper_e_flip_reduction_pct": _pct_lower(19.68, 1.05)}
     return out
 
 
@@ -234,29 +215,14 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
         s["mirror_shape_rms_median"] = mir["shape_rms_median"]
     estimable = estimable_counts(model, schemes=("muct68",), lambda_c=config.lambda_c)["muct68"]
     frontal = _block([r for r in records if r.face_name in frontal_names], variants)
-    summary = {
-        "data": "muct",
-        "muct": info["path"],
-        "subset": config.subset,
-        "landmarks": "muct68",
-        "lambda_t": config.lambda_t,
-        "lambda_c": config.lambda_c,
-        "jobs": config.jobs,
-        "config": config.to_dict(),
-        "faces": block["faces"],
-        "rows": info["rows"],
-        "skipped": len(info["skipped"]),
-        "skipped_rows": list(info["skipped"]),
-        "fits": len(records),
-        "failed": int(sum(not r.ok for r in records)),
-        "variants": block["variants"],
-        "paper_protocol": _paper_protocol(records, variants, set(info["protocol"]), estimable),
-        "frontal": frontal,
-        "cameras": cameras,
-        "consistency": consistency,
-        "mirror_units": mirror.to_dict(),
-        "estimable": {"muct68": estimable},
-    }
+    summary = {"data": "muct", "muct": info["path"], "subset": config.subset, "landmarks": "muct68",
+               "lambda_t": config.lambda_t, "lambda_c": config.lambda_c, "jobs": config.jobs,
+               "config": config.to_dict(), "faces": block["faces"], "rows": info["rows"],
+               "skipped": len(info["skipped"]), "skipped_rows": list(info["skipped"]), "fits": len(records),
+               "failed": int(sum(not r.ok for r in records)), "variants": block["variants"],
+               "paper_protocol": _paper_protocol(records, variants, set(info["protocol"]), estimable),
+               "frontal": frontal, "cameras": cameras, "consistency": consistency, "mirror_units": mirror.to_dict(),
+               "estimable": {"muct68": estimable}}
     return summary
 
 

@@ -20,24 +20,9 @@ from candidefit.errors import InputError
 from candidefit.fit.schemes import LandmarkScheme, muct68
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = [
-    "MUCT_IMAGE_SIZE",
-    "MUCT68_MIRROR",
-    "MUCT_CAMERAS",
-    "MUCT_SUBSETS",
-    "PAPER_PROTOCOL_FACES",
-    "MIRROR_TOLERANCE_PX",
-    "MuctName",
-    "MuctFace",
-    "MuctData",
-    "parse_muct_name",
-    "default_muct_path",
-    "read_muct",
-    "mirror_landmarks",
-    "mirror_face",
-    "select_faces",
-    "paper_protocol_faces",
-]
+__all__ = ["MUCT_IMAGE_SIZE", "MUCT68_MIRROR", "MUCT_CAMERAS", "MUCT_SUBSETS", "PAPER_PROTOCOL_FACES",
+           "MIRROR_TOLERANCE_PX", "MuctName", "MuctFace", "MuctData", "parse_muct_name", "default_muct_path",
+           "read_muct", "mirror_landmarks", "mirror_face", "select_faces", "paper_protocol_faces"]
 
 #: (width, height) of every MUCT image, pixels.
 MUCT_IMAGE_SIZE: tuple[int, int] = (480, 640)
@@ -54,14 +39,10 @@ PAPER_PROTOCOL_FACES = 104
 #: reversed, inner lip 60 <-> 62, 63 <-> 65; 7, 41, 51, 57, 61, 64, 66, 67 on the midline map to
 #: themselves). Checked against the file: each ``ir`` row is the mirror of its ``i`` row
 #: (tests/test_muct.py).
-MUCT68_MIRROR: tuple[int, ...] = (
-    tuple(range(14, -1, -1))
-    + tuple(range(21, 27)) + tuple(range(15, 21))
-    + tuple(range(32, 37)) + tuple(range(27, 32))
-    + tuple(range(45, 36, -1)) + (47, 46)
-    + tuple(range(54, 47, -1)) + tuple(range(59, 54, -1))
-    + (62, 61, 60, 65, 64, 63, 66, 67)
-)
+MUCT68_MIRROR: tuple[int, ...] = (tuple(range(14, -1, -1)) + tuple(range(21, 27)) + tuple(range(15, 21))
+                                  + tuple(range(32, 37)) + tuple(range(27, 32)) + tuple(range(45, 36, -1)) + (47, 46)
+                                  + tuple(range(54, 47, -1)) + tuple(range(59, 54, -1))
+                                  + (62, 61, 60, 65, 64, 63, 66, 67))
 
 _NAME = re.compile(r"^(ir|i)(\d{3})([q-z])([a-e])-([mf])([ng0-9])$")
 _N_POINTS = 68

@@ -27,28 +27,13 @@ from candidefit.util.atomic import atomic_write_text
 from candidefit.util.jsonable import to_jsonable
 from candidefit.util.workers import check_jobs, map_in_workers
 
-__all__ = [
-    "StudyConfig",
-    "PRIOR_SWEEPS",
-    "CONTINUATIONS",
-    "SHAPE_RIDGE",
-    "SHAPE_RIDGE_SETTING",
-    "REFERENCES",
-    "study_configs",
-    "identity_spread",
-    "identity_icc",
-    "run_prior_study",
-    "study_table",
-    "write_prior_study",
-]
+__all__ = ["StudyConfig", "PRIOR_SWEEPS", "CONTINUATIONS", "SHAPE_RIDGE", "SHAPE_RIDGE_SETTING", "REFERENCES",
+           "study_configs", "identity_spread", "identity_icc", "run_prior_study", "study_table", "write_prior_study"]
 
 #: The λ_t sweep of each prior (FitOptions.prior, λ_t values).
-PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
-    "normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
-    "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0),
-    "area-normals": (3.0, 10.0),
-    "turn-hinge": (100.0, 300.0),
-}
+PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {"normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
+                                              "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0), "area-normals": (3.0, 10.0),
+                                              "turn-hinge": (100.0, 300.0)}
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
 #: The shape ridge (Experiment.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
@@ -199,28 +184,22 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     shapes = _unmirrored_shapes(np.array([r.parameters.s for r in cams]), [f.info.mirrored for f in d.cameras],
                                 model.shape_unit_names)
     subjects = [f.info.subject for f in d.cameras]
-    return {
-        **asdict(config),
-        "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
-        "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
-        "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
-        "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
-        "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
-        "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
-        "identity_spread": identity_spread(shapes, subjects, ds),
-        "identity_icc": identity_icc(shapes, subjects),
-        "synthetic_mse": float(np.mean(smse)),
-        "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
-        "vertex_mse": float(np.mean(vmse)),
-        "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
-        "wall_s": time.perf_counter() - t0,
-    }
+    return {**asdict(config), "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
+            "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
+            "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
+            "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
+            "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
+            "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
+            "identity_spread": identity_spread(shapes, subjects, ds), "identity_icc": identity_icc(shapes, subjects),
+            "synthetic_mse": float(np.mean(smse)), "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
+            "vertex_mse": float(np.mean(vmse)),
+            "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
+            "wall_s": time.perf_counter() - t0}
 
 
 def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyConfig] | None = None,
                     subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
-                    muct_path=None, progress: Callable[[int, int], None] | None = None,
-                    frontal: int = 104) -> dict:
+                    muct_path=None, progress: Callable[[int, int], None] | None = None, frontal: int = 104) -> dict:
     """Run every configuration (default :func:`study_configs`) on the three sets of faces, ``jobs``
     configurations at a time: ``rows`` (the measures per configuration, with
     ``frontal_below_a6_wp``), the set sizes and the settings.
@@ -258,8 +237,7 @@ def study_table(study: dict) -> str:
         below = "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%"
         lines.append(f"| {r['label']} | {r['frontal_mse']:.2f} | {below} | {100 * r['frontal_fold_free']:.1f}% "
                      f"| {100 * r['cameras_fold_free']:.2f}% | {r['identity_spread']:.3f} "
-                     f"| {r['identity_icc']:.3f} "
-                     f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
+                     f"| {r['identity_icc']:.3f} " f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
                      f"| {r['time_ms_median']:.1f} |")
     return "\n".join(lines) + "\n"
 

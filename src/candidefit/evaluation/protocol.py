@@ -33,26 +33,9 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
-__all__ = [
-    "VARIANTS",
-    "LAMBDA_T_SWEEP",
-    "LAMBDA_C_SWEEP",
-    "NOISE_SWEEP",
-    "FitConfig",
-    "FitRecord",
-    "EvaluationConfig",
-    "EvaluationResult",
-    "RealFace",
-    "real_faces",
-    "fit_configs",
-    "checked_variants",
-    "evaluate_face",
-    "run_evaluation",
-    "summarise",
-    "estimable_counts",
-    "default_images_dir",
-    "REAL_GROUPS",
-]
+__all__ = ["VARIANTS", "LAMBDA_T_SWEEP", "LAMBDA_C_SWEEP", "NOISE_SWEEP", "FitConfig", "FitRecord", "EvaluationConfig",
+           "EvaluationResult", "RealFace", "real_faces", "fit_configs", "checked_variants", "evaluate_face",
+           "run_evaluation", "summarise", "estimable_counts", "default_images_dir", "REAL_GROUPS"]
 
 #: The paper's variants, in the issue's order.
 VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
@@ -155,8 +138,7 @@ class EvaluationConfig:
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
         return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
-                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
-                       noise_px=float(self.noise_px))
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:
         """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
@@ -649,8 +631,7 @@ def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
     out = {}
     for name in schemes:
         setup = prepare(model, get_scheme(name, model), FitOptions(method="DLT-S-lambda", lambda_c=lambda_c))
-        out[name] = {"pairs": int(setup.vertex_indices.size),
-                     "animation_units": len(setup.animation_split.estimable),
+        out[name] = {"pairs": int(setup.vertex_indices.size), "animation_units": len(setup.animation_split.estimable),
                      "shape_units": len(setup.shape_split.estimable),
                      "animation_subsets": len(setup.animation_split.subsets),
                      "shape_subsets": len(setup.shape_split.subsets)}
@@ -700,24 +681,12 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
     and ``comparison`` over all faces, on real data also per group in ``groups``."""
     synthetic = config.data == "synthetic"
     block = _block(records, config)
-    out = {
-        "data": config.data,
-        "trials": len({r.face for r in records}),
-        "seed": config.seed,
-        "landmarks": config.landmarks,
-        "noise_px": config.noise_px if synthetic else None,
-        "lambda_t": config.lambda_t,
-        "lambda_c": config.lambda_c,
-        "jobs": config.jobs,
-        "config": config.to_dict(),
-        "faces": block["faces"],
-        "variants": block["variants"],
-        "failed": int(sum(not r.ok for r in records)),
-        "fits": len(records),
-        "estimable": estimable_counts(model, lambda_c=config.lambda_c),
-        "sweeps": block["sweeps"],
-        "comparison": block["comparison"],
-    }
+    out = {"data": config.data, "trials": len({r.face for r in records}), "seed": config.seed,
+           "landmarks": config.landmarks, "noise_px": config.noise_px if synthetic else None,
+           "lambda_t": config.lambda_t, "lambda_c": config.lambda_c, "jobs": config.jobs, "config": config.to_dict(),
+           "faces": block["faces"], "variants": block["variants"], "failed": int(sum(not r.ok for r in records)),
+           "fits": len(records), "estimable": estimable_counts(model, lambda_c=config.lambda_c),
+           "sweeps": block["sweeps"], "comparison": block["comparison"]}
     if not synthetic:
         present = [g for g in REAL_GROUPS if any(r.group == g for r in records)]
         present += sorted({r.group for r in records} - set(present))

@@ -17,25 +17,10 @@ import numpy as np
 
 from candidefit.util.atomic import atomic_path, atomic_write_text
 
-__all__ = [
-    "main_table",
-    "markdown_table",
-    "sweep_tables",
-    "markdown_report",
-    "plot_boxplots",
-    "plot_lambda_t",
-    "plot_lambda_c",
-    "plot_noise",
-    "plot_per_face",
-    "records_csv",
-    "write_report",
-    "muct_tables",
-    "muct_markdown_report",
-    "plot_muct_distributions",
-    "plot_muct_cameras",
-    "plot_muct_consistency",
-    "write_muct_report",
-]
+__all__ = ["main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots", "plot_lambda_t",
+           "plot_lambda_c", "plot_noise", "plot_per_face", "records_csv", "write_report", "muct_tables",
+           "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
+           "write_muct_report"]
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -304,16 +289,14 @@ def _protocol(summary: dict) -> str:
     if summary["data"] == "synthetic":
         syn = cfg["synthetic"]
         active = "all" if syn["active_action_units"] is None else syn["active_action_units"]
-        lines += [
-            f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
-            f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
-            f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
-            "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
-            f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
-            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, "
-            f"offset ±{syn['offset_range']:g}; "
-            f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
-        ]
+        lines += [f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
+                  f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
+                  f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
+                  "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
+                  f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
+                  f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, "
+                  f"offset ±{syn['offset_range']:g}; "
+                  f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}"]
     else:
         lines.append(f"- images: `{cfg['images']}`")
         for g, block in (summary.get("groups") or {}).items():
@@ -385,13 +368,11 @@ def _comparison_lines(block: dict) -> list[str]:
     if not comp:
         return []
     base, ours = block["variants"]["A6-WP"], block["variants"]["DLT-S-lambda"]
-    return ["**DLT-S-λ against A6-WP:**", "",
-            f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
+    return ["**DLT-S-λ against A6-WP:**", "", f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
             f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
             f"- mean E_flip {_fmt(base['e_flip_mean'])} → {_fmt(ours['e_flip_mean'])} "
             f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
-            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
-            f"{comp['faces_compared']} faces", ""]
+            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of " f"{comp['faces_compared']} faces", ""]
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
@@ -461,8 +442,7 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
         rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
-                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"]
-                for v, s in fr["variants"].items()]
+                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"] for v, s in fr["variants"].items()]
         out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
     cams = summary["cameras"]

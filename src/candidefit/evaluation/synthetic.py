@@ -23,18 +23,8 @@ if TYPE_CHECKING:
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")
 
-__all__ = [
-    "JAW_MODES",
-    "SyntheticConfig",
-    "SyntheticFace",
-    "max_displacement",
-    "fold_free_limits",
-    "face_seeds",
-    "SyntheticGenerator",
-    "generate_face",
-    "generate_faces",
-    "noise_floor",
-]
+__all__ = ["JAW_MODES", "SyntheticConfig", "SyntheticFace", "max_displacement", "fold_free_limits", "face_seeds",
+           "SyntheticGenerator", "generate_face", "generate_faces", "noise_floor"]
 
 
 @dataclass(frozen=True)

@@ -30,18 +30,8 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
 from candidefit.util.files import read_regular_file
 
-__all__ = [
-    "INSTALL_HINT",
-    "GLB_MAX_BYTES",
-    "HeadPose",
-    "MorphAnimation",
-    "PhotoView",
-    "GlbContent",
-    "glb_bytes",
-    "track_animation",
-    "track_glb_bytes",
-    "read_glb",
-]
+__all__ = ["INSTALL_HINT", "GLB_MAX_BYTES", "HeadPose", "MorphAnimation", "PhotoView", "GlbContent", "glb_bytes",
+           "track_animation", "track_glb_bytes", "read_glb"]
 
 INSTALL_HINT = "pip install 'candidefit[gltf]'"
 
@@ -178,8 +168,7 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
         baseColorFactor=[c / 255 for c in MATERIAL_COLOR], metallicFactor=0.0, roughnessFactor=0.8))
     primitive = lib.Primitive(attributes=lib.Attributes(POSITION=position, NORMAL=normal), indices=indices, mode=4,
                               targets=targets, material=0)
-    mesh = lib.Mesh(name="candide3", primitives=[primitive],
-                    weights=[float(v) for v in a],
+    mesh = lib.Mesh(name="candide3", primitives=[primitive], weights=[float(v) for v in a],
                     extras={"targetNames": list(model.animation_unit_ids),
                             "unitNames": list(model.animation_unit_names)})
     node = lib.Node(name="head", mesh=0)

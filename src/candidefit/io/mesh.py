@@ -41,10 +41,8 @@ __all__ = ["MESH_FILE_TYPES", "MATERIAL_COLOR", "to_trimesh", "export_mesh", "re
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
 
-_EXPORT_OPTIONS: dict[str, dict[str, Any]] = {
-    "obj": {"include_normals": True, "include_texture": True, "digits": 10},
-    "ply": {"encoding": "binary"},
-}
+_EXPORT_OPTIONS: dict[str, dict[str, Any]] = {"obj": {"include_normals": True, "include_texture": True, "digits": 10},
+                                              "ply": {"encoding": "binary"}}
 
 #: RGBA (0..255) of the material of a mesh with texture coordinates (a neutral skin tone).
 MATERIAL_COLOR = (224, 172, 150, 255)

@@ -17,7 +17,5 @@ from candidefit.model.lookup import (
 )
 from candidefit.model.wfm import format_wfm, parse_wfm, read_wfm, write_wfm
 
-__all__ = [
-    "CandideModel", "deform", "read_wfm", "parse_wfm", "write_wfm", "format_wfm",
-    "find_model", "load_model", "install_model", "model_search_path", "user_model_path", "MODEL_ENV_VAR",
-]
+__all__ = ["CandideModel", "deform", "read_wfm", "parse_wfm", "write_wfm", "format_wfm",
+           "find_model", "load_model", "install_model", "model_search_path", "user_model_path", "MODEL_ENV_VAR"]

@@ -166,18 +166,13 @@ class CandideModel:
 
     def summary(self) -> dict:
         """Plain-data summary (the ``candidefit info --json`` object)."""
-        return {
-            "model_path": None if self.path is None else str(self.path),
-            "vertices": self.n_vertices,
-            "used_vertices": int(self.used_vertices.size),
-            "triangles": self.n_triangles,
-            "shape_units": self.n_shape_units,
-            "animation_units": self.n_animation_units,
-            "shape_unit_names": list(self.shape_unit_names),
-            "animation_unit_names": list(self.animation_unit_names),
-            "animation_unit_ids": list(self.animation_unit_ids),
-            "animation_unit_fap_units": list(self.animation_unit_fap_units),
-        }
+        return {"model_path": None if self.path is None else str(self.path), "vertices": self.n_vertices,
+                "used_vertices": int(self.used_vertices.size), "triangles": self.n_triangles,
+                "shape_units": self.n_shape_units, "animation_units": self.n_animation_units,
+                "shape_unit_names": list(self.shape_unit_names),
+                "animation_unit_names": list(self.animation_unit_names),
+                "animation_unit_ids": list(self.animation_unit_ids),
+                "animation_unit_fap_units": list(self.animation_unit_fap_units)}
 
     @cached_property
     def fingerprint(self) -> str:

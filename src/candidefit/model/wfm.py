@@ -26,17 +26,10 @@ from candidefit.model.candide import CandideModel
 
 __all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
-_SECTIONS = {
-    "VERTEX LIST": "vertices",
-    "FACE LIST": "faces",
-    "ANIMATION UNITS LIST": "animation_units",
-    "SHAPE UNITS LIST": "shape_units",
-    "ANIMATION PARAMETERS": "animation_parameters",
-    "SHAPE PARAMETERS": "shape_parameters",
-    "TEXTURE": "texture",
-    "GLOBAL MOTION": "global_motion",
-    "END OF FILE": "end",
-}
+_SECTIONS = {"VERTEX LIST": "vertices", "FACE LIST": "faces", "ANIMATION UNITS LIST": "animation_units",
+             "SHAPE UNITS LIST": "shape_units", "ANIMATION PARAMETERS": "animation_parameters",
+             "SHAPE PARAMETERS": "shape_parameters", "TEXTURE": "texture", "GLOBAL MOTION": "global_motion",
+             "END OF FILE": "end"}
 _REQUIRED = ("vertices", "faces", "animation_units", "shape_units", "end")
 # MPEG-4 facial animation parameter units (FAPU), optionally with the trailing 0 of the standard
 _FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")

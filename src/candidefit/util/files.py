@@ -20,13 +20,8 @@ LANDMARK_MAX_BYTES = 16 * MiB
 #: Largest ``.wfm`` model file read, in bytes.
 MODEL_MAX_BYTES = 16 * MiB
 
-_KINDS = (
-    (stat.S_ISDIR, "a directory"),
-    (stat.S_ISFIFO, "a FIFO (named pipe)"),
-    (stat.S_ISSOCK, "a socket"),
-    (stat.S_ISCHR, "a character device"),
-    (stat.S_ISBLK, "a block device"),
-)
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
 _CHUNK = 1 << 20
 
 
