@@ -1,7 +1,6 @@
 """Collections at scale (docs/batch.md): :func:`run` fits every face of photos, folders, videos,
 landmark files and MUCT tables on a Dask cluster into a resumable Parquet dataset, :func:`read`
-reads it back. Needs the ``batch`` extra.
-"""
+reads it back. Needs the ``batch`` extra."""
 
 from __future__ import annotations
 

@@ -1,7 +1,6 @@
 """The dataset on disk (docs/batch.md): Parquet partitions ``OUT/input=SLUG/part-CCCCC.parquet``,
 each written atomically (a partition on disk is a unit done), and ``OUT/_manifest.json``; only
-the batch's own entries are read, written or removed, and only when they are what a batch makes.
-"""
+the batch's own entries are read, written or removed, and only when they are what a batch makes."""
 
 from __future__ import annotations
 
@@ -51,8 +50,7 @@ def _check_entry(path: Path, kind: int) -> None:
 def check_folder(out: Path) -> None:
     """Refuse (InputError naming the entry) a dataset folder whose own entries are not what a batch
     makes: a regular manifest, ``input=*`` folders of regular files, ``_overlays`` of folders and
-    regular files, no symbolic link.
-    """
+    regular files, no symbolic link."""
     out = Path(out)
     for name in (MANIFEST, LOCK):
         _check_entry(out / name, stat.S_IFREG)
@@ -69,8 +67,7 @@ def check_folder(out: Path) -> None:
 
 def _open_lock(path: Path) -> tuple[int, bool]:
     """The locked (``flock``) lock file's descriptor and whether this call made it (reopened if its
-    holder removed it meanwhile).
-    """
+    holder removed it meanwhile)."""
     import fcntl
 
     for _ in range(10):
@@ -101,8 +98,7 @@ def _open_lock(path: Path) -> tuple[int, bool]:
 def locked(out: Path) -> Iterator[None]:
     """Hold the dataset's lock ``OUT/_lock`` while inside (one run at a time; ``out`` made if
     missing); a run that fails before any partition is on disk removes the lock file and the
-    manifest it made. InputError when another run holds it (naming its process).
-    """
+    manifest it made. InputError when another run holds it (naming its process)."""
     out = Path(out)
     path = out / LOCK
     _check_entry(path, stat.S_IFREG)
@@ -142,14 +138,12 @@ def _check_units(units: Any, path: Path) -> None:
 
 class Manifest(dict):
     """The manifest's JSON object: ``format``, ``fingerprint``, ``settings``, ``units`` (``key``,
-    ``source``, ``kind``, ``items``), ``inputs`` (:mod:`candidefit.batch.inputs`), ``version``.
-    """
+    ``source``, ``kind``, ``items``), ``inputs`` (:mod:`candidefit.batch.inputs`), ``version``."""
 
 
 def load_manifest(out: Path) -> Manifest | None:
     """The manifest of ``out`` (None if there is none); InputError for one that is a link or names
-    anything but partitions of ``out``.
-    """
+    anything but partitions of ``out``."""
     path = Path(out) / MANIFEST
     _check_entry(path, stat.S_IFREG)
     if not path.is_file():
@@ -167,8 +161,7 @@ def load_manifest(out: Path) -> Manifest | None:
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
                    previous: Manifest | None, inputs: dict | None = None) -> Manifest:
     """Write the manifest of ``units`` and their ``inputs``' records, keeping those of ``previous``
-    this plan lacks (their partitions stay part of the dataset).
-    """
+    this plan lacks (their partitions stay part of the dataset)."""
     from candidefit._version import __version__
 
     entries = [{"key": u.key, "source": u.source, "kind": u.kind, "items": u.n_items} for u in units]
@@ -229,8 +222,7 @@ def read(out) -> Any:
     """The dataset of a batch as one pandas DataFrame: one row per face (per frame of a video; a
     failure is a row with ``error``), the columns of :func:`candidefit.batch.work.columns` and
     ``input``, in the manifest's unit order, then ``row``. InputError when ``out`` holds no batch
-    or entries a batch does not make.
-    """
+    or entries a batch does not make."""
     import pandas as pd
     import pyarrow.dataset as ds
 

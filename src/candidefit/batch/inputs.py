@@ -1,7 +1,6 @@
 """What each input of a batch was when fitted (size, modification time, SHA-256: whole up to
 :data:`FULL_HASH_BYTES`, else the size and first and last MiB), so that resuming a changed input
-is refused (docs/batch.md).
-"""
+is refused (docs/batch.md)."""
 
 from __future__ import annotations
 
@@ -64,8 +63,7 @@ def record_inputs(units: Iterable[WorkUnit], previous: dict | None = None,
                   folders: Iterable[str] = ()) -> dict[str, dict]:
     """The record of each input of ``units``, ``{partition name: {"source", "files": {path: {size,
     mtime_ns, sha256}}}}``, reusing ``previous``'s hashes of files whose size and time are
-    unchanged; a folder input lists its videos too.
-    """
+    unchanged; a folder input lists its videos too."""
     from candidefit.batch.plan import input_slug
 
     previous = previous or {}
@@ -102,8 +100,7 @@ def _difference(old: dict, new: dict) -> tuple[str, str] | None:
 
 def check_unchanged(previous: dict | None, now: dict[str, dict]) -> None:
     """Refuse (InputError naming the input and the change) a resume whose inputs changed since
-    ``previous`` (the manifest's ``inputs``; None: nothing checked).
-    """
+    ``previous`` (the manifest's ``inputs``; None: nothing checked)."""
     if not isinstance(previous, dict):
         return
     for name, entry in now.items():

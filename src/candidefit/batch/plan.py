@@ -1,7 +1,6 @@
 """The plan of a batch: its inputs expanded into work units (:mod:`candidefit.batch.units`; which
 input becomes which units: docs/batch.md). An input that cannot be planned is a
-:class:`~candidefit.batch.units.FailedInput` unit: one error row, the run goes on.
-"""
+:class:`~candidefit.batch.units.FailedInput` unit: one error row, the run goes on."""
 
 from __future__ import annotations
 
@@ -47,8 +46,7 @@ def input_slug(source: str) -> str:
 
 def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[str]]:
     """The photos, the videos and the other files under ``folder`` (recursive, sorted, hidden ones
-    and the output folder ``out`` left out).
-    """
+    and the output folder ``out`` left out)."""
     photos: list[str] = []
     videos: list[str] = []
     others: list[str] = []
@@ -135,8 +133,7 @@ def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:
 
 def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
     """``units`` with each video an earlier run planned as one :class:`VideoFile` (per
-    ``previous_units``, the manifest's) planned so again.
-    """
+    ``previous_units``, the manifest's) planned so again."""
     whole = {e.get("key") for e in previous_units if e.get("kind") == VideoFile.__name__}
     out: list[WorkUnit] = []
     for u in units:
@@ -149,8 +146,7 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 
 def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
     """``units`` with each folder's photos chunked as ``previous_units`` (the manifest's) did, so that
-    no photo is fitted twice on resuming.
-    """
+    no photo is fitted twice on resuming."""
     first = {}
     for e in previous_units:
         key = str(e.get("key", ""))
@@ -223,8 +219,7 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once; ``warn`` receives the planning
-    problems no error row records. InputError when no input is given.
-    """
+    problems no error row records. InputError when no input is given."""
     sources = [os.fspath(p) for p in inputs]
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")

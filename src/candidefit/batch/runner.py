@@ -1,7 +1,6 @@
 """Run a batch on Dask (:func:`run`): plan the units, skip those on disk, send the rest to a
 cluster (a scheduler's, or a local one started and always shut down here) and write each
-partition as it comes back (the workers return its bytes).
-"""
+partition as it comes back (the workers return its bytes)."""
 
 from __future__ import annotations
 
@@ -70,8 +69,7 @@ class BatchSummary:
     ``faces`` and ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`),
     ``faces_run`` by this run, ``seconds`` (cluster start-up included), ``faces_per_s``, the
     cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh) and
-    ``memory_per_worker_mb``.
-    """
+    ``memory_per_worker_mb``."""
 
     output: str
     units: int = 0
@@ -110,8 +108,7 @@ def _require_dask() -> None:
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while inside (main thread only): the workers started meanwhile inherit it, so a
-    Ctrl-C reaches only the client, which shuts the cluster down.
-    """
+    Ctrl-C reaches only the client, which shuts the cluster down."""
     import signal
     import threading
 
@@ -311,8 +308,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     address, default a local cluster of ``workers`` processes; ``resume`` False removes the dataset
     first; ``retry_failed`` refits the units with an error row. InputError for a bad option, a
     folder of other settings (``param='out'``), an unreachable scheduler (``param='scheduler'``), or
-    the batch extra missing.
-    """
+    the batch extra missing."""
     import warnings
 
     from candidefit.model.lookup import load_model

@@ -1,6 +1,5 @@
 """Whether a scheduler address answers with a Dask handshake, read with a deadline and a size
-bound before ``dask.distributed`` (which trusts the length the peer sends) is let near it.
-"""
+bound before ``dask.distributed`` (which trusts the length the peer sends) is let near it."""
 
 from __future__ import annotations
 
@@ -66,8 +65,7 @@ def _handshake(body: bytes) -> dict:
 
 def check_scheduler(address: str, timeout: float) -> None:
     """Refuse (InputError, ``param='scheduler'``) a ``tcp://`` address where no Dask server sends its
-    handshake within ``timeout`` seconds; other schemes are left to ``distributed``.
-    """
+    handshake within ``timeout`` seconds; other schemes are left to ``distributed``."""
     from distributed.comm.addressing import parse_address, parse_host_port
 
     try:

@@ -1,7 +1,6 @@
 """The work units of a batch (MUCT rows, photos, a landmark file, a range of a video's frames),
 each one partition that fits itself on a worker (:meth:`WorkUnit.rows`); a failure is a row
-with its ``error``, never an exception.
-"""
+with its ``error``, never an exception."""
 
 from __future__ import annotations
 
@@ -54,8 +53,7 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
              error: str | None = None) -> dict[str, Any]:
     """One row: ``base`` (``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
     ``face``, ``n_detected``), the fit's pose, parameters and measures (NaN/None without a result),
-    the stage seconds and the error (:func:`face_rows` of one).
-    """
+    the stage seconds and the error (:func:`face_rows` of one)."""
     return face_rows(model, [base], [result], [box], [score], [timing], [error])[0]
 
 
@@ -110,8 +108,7 @@ def _result_values(result, model) -> dict[str, Any]:
 @dataclass(frozen=True)
 class WorkUnit:
     """One partition's worth of work: its ``input`` value (:func:`candidefit.batch.plan.input_slug`),
-    the ``source`` as given, its ``chunk`` number, and whether it ``fits`` anything.
-    """
+    the ``source`` as given, its ``chunk`` number, and whether it ``fits`` anything."""
 
     fits: ClassVar[bool] = True
 
@@ -344,8 +341,7 @@ class LandmarkFile(WorkUnit):
 class VideoFile(WorkUnit):
     """Every ``every``-th frame of a video's frames ``start`` to ``stop`` (None: the end), each
     detected and fitted on its own; a frame without a face is a row with ``face`` -1. As a unit of
-    its own it is the whole video (datasets made before videos were split).
-    """
+    its own it is the whole video (datasets made before videos were split)."""
 
     every: int = 1
     frames: int = 1
@@ -403,8 +399,7 @@ class VideoFile(WorkUnit):
 @dataclass(frozen=True)
 class VideoRange(VideoFile):
     """A range of a video's frames, ``video_chunk`` long, so that a killed run resumes at the last
-    range not written.
-    """
+    range not written."""
 
 
 def frames_of(path: Path) -> int:

@@ -1,6 +1,5 @@
 """What runs on a Dask worker: the batch's settings (:class:`BatchConfig`), the worker's state
-(:class:`WorkerState`) and the task :func:`run_unit`.
-"""
+(:class:`WorkerState`) and the task :func:`run_unit`."""
 
 from __future__ import annotations
 
@@ -38,8 +37,7 @@ ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000, "group": None}
 @dataclass(frozen=True)
 class DetectorSpec:
     """How a worker makes its face detector (:func:`candidefit.photo.detectors.make_detector`):
-    ``dlib`` or ``mediapipe``, dlib's ``upsample`` (None: auto) and ``cnn``.
-    """
+    ``dlib`` or ``mediapipe``, dlib's ``upsample`` (None: auto) and ``cnn``."""
 
     name: str = "dlib"
     upsample: int | None = None
@@ -89,8 +87,7 @@ class BatchConfig:
 
     def fingerprint_fields(self) -> dict[str, Any]:
         """The settings that shape the rows, as JSON values (those of :data:`ADDED_SETTINGS` only when
-        not at their default, so that older datasets keep their fingerprint).
-        """
+        not at their default, so that older datasets keep their fingerprint)."""
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("overlays")
@@ -178,8 +175,7 @@ def arrow_schema(model, grouped: bool = False):
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
     """The task of one unit: its rows as a Parquet file's bytes, the fit's warnings in its metadata
     (:func:`partition_warnings`); an exception escaping :meth:`WorkUnit.rows` becomes one error row.
-    ``model``: outside a Dask worker.
-    """
+    ``model``: outside a Dask worker."""
     state = _state(model)
     with warnings.catch_warnings(record=True) as caught:  # for the client to report (partition_warnings)
         # every UserWarning (a truncated video), whatever filters a worker forked from the CLI inherited

@@ -159,8 +159,7 @@ def model_install(
 
     \b
     candidefit model install FILE
-    candidefit model install --model FILE
-    """
+    candidefit model install --model FILE"""
     from candidefit.model.lookup import install_model
 
     if file is not None and model is not None and file != model:

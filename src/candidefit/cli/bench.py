@@ -56,8 +56,7 @@ def _methods(
 
     Median and p90 per method (one thread), fit_many's faces/s with 1 and 2 workers, eos with and without its contour.
 
-    'candidefit bench video FILE': the frames per second of track.
-    """
+    'candidefit bench video FILE': the frames per second of track."""
     if ctx.invoked_subcommand is not None:
         given = [p.opts[0] for p in ctx.command.params
                  if ctx.get_parameter_source(p.name) is not ctx.get_parameter_source("help")]

@@ -243,8 +243,7 @@ class ProgressBar:
 
     On a stderr that is not a terminal: plain lines (``LABEL: 40/200 (20%), 0:01:10 elapsed``) at
     each further 10% or after :attr:`PLAIN_EVERY_S`, never sooner than :attr:`PLAIN_MIN_S` after
-    the previous one, and a last one at the end if any was printed.
-    """
+    the previous one, and a last one at the end if any was printed."""
 
     PLAIN_EVERY_S = 30.0  #: plain lines: at most this long between two (seconds)
     PLAIN_MIN_S = 10.0  #: plain lines: at least this long between two, and before the first

@@ -5,8 +5,7 @@ Each prints its tables (or, with ``--json``, one JSON object on stdout), shows a
 stderr and with ``-o DIR`` (checked before the run) writes its report, plots and data. The old
 spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line naming
 the new one. ``--jobs`` above the usable CPUs is capped with one warning line; Ctrl-C exits with
-130, SIGTERM with 143 (the workers are ended).
-"""
+130, SIGTERM with 143 (the workers are ended)."""
 
 from __future__ import annotations
 

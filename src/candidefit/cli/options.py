@@ -4,8 +4,7 @@ the detection options (:class:`Detection`) and the others (``MaxPixelsOpt`` ...)
 A command takes ``fitting: Fitting = Fitting()`` (``detection: Detection = Detection()``) and is
 decorated with :func:`shared_options`: Typer sees one option per field, the command gets the
 object, whose :meth:`Fitting.options` are the FitOptions and :meth:`Detection.detector` the
-detector, checked before any input is read.
-"""
+detector, checked before any input is read."""
 
 from __future__ import annotations
 

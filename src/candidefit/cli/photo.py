@@ -5,8 +5,7 @@ is one line ``candidefit: error: FILE: message`` on stderr, and the other inputs
 (inputs of the same file stem get distinct output names: ``x``, ``x-2``, with a warning line).
 Exit status: 0 every input done, 1 some failed, 2 nothing done (or a bad option), 130/143
 interrupted (``track`` keeps a video's frames done as ``NAME_track.partial``). ``--json`` prints
-one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) for several.
-"""
+one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) for several."""
 
 from __future__ import annotations
 
@@ -159,8 +158,7 @@ def fit(
 
     \b
     candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
-    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
-    """
+    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]"""
     from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import FaceSearch
 

@@ -6,8 +6,7 @@ Every command (and subcommand) gets a section: its usage line, its help text (a 
 which Click prints unwrapped, as a code block) and a table of its arguments and options as
 ``--help`` shows them (names and metavar, help, the ``[default: ...]`` / range notes); an option
 described exactly so by an earlier command (the shared fitting and detection options, ``--model``
-...) is named in one row per that command instead. Nothing is written by hand.
-"""
+...) is named in one row per that command instead. Nothing is written by hand."""
 
 from __future__ import annotations
 

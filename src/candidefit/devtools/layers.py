@@ -13,8 +13,7 @@ with :mod:`ast`: module-level, function-local and ``TYPE_CHECKING`` ones alike, 
 resolved, and ``importlib.import_module("candidefit....")`` calls with a literal name.
 
 Exit status 0 when every import goes downward or sideways (the layer order is printed), 1 with
-one ``file:line: A imports B`` line per violation.
-"""
+one ``file:line: A imports B`` line per violation."""
 
 from __future__ import annotations
 
@@ -62,8 +61,7 @@ def layer_of(module: str) -> str | None:
     Returns
     -------
     str or None
-        ``"fit"`` for ``candidefit.fit.solver``; ``None`` for ``candidefit`` or ``numpy``.
-    """
+        ``"fit"`` for ``candidefit.fit.solver``; ``None`` for ``candidefit`` or ``numpy``."""
     parts = module.split(".")
     if parts[0] != PACKAGE or len(parts) < 2:
         return None
@@ -83,8 +81,7 @@ def module_name(path: Path, package_dir: Path) -> str:
     Returns
     -------
     str
-        ``candidefit.fit`` for ``fit/__init__.py``, ``candidefit.fit.solver`` for ``fit/solver.py``.
-    """
+        ``candidefit.fit`` for ``fit/__init__.py``, ``candidefit.fit.solver`` for ``fit/solver.py``."""
     rel = path.relative_to(package_dir).with_suffix("")
     parts = [PACKAGE, *rel.parts]
     if parts[-1] == "__init__":
@@ -123,8 +120,7 @@ def imports_of(source: str, importer: str, is_package: bool = False,
     Yields
     ------
     tuple of (int, str)
-        Line number and the imported module, only modules of ``candidefit``.
-    """
+        Line number and the imported module, only modules of ``candidefit``."""
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -178,8 +174,7 @@ def check(package_dir: str | Path) -> list[Violation]:
     Returns
     -------
     list of Violation
-        In file and line order; empty when every import goes downward or sideways.
-    """
+        In file and line order; empty when every import goes downward or sideways."""
     package_dir = Path(package_dir)
     files = sorted(package_dir.rglob("*.py"))
     names = {f: module_name(f, package_dir) for f in files}
@@ -207,8 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        The exit status.
-    """
+        The exit status."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) > 1 or (argv and argv[0].startswith("-")):
         print("usage: python -m candidefit.devtools.layers [PACKAGE_DIR]", file=sys.stderr)

@@ -1,8 +1,7 @@
 """Measure the codebase against issue 24's simplicity targets; print one line per target.
 
 Run from the repository root: ``python -m candidefit.devtools.simplicity`` (exit 1 when a
-target is missed; ``--json`` prints the figures as one object).
-"""
+target is missed; ``--json`` prints the figures as one object)."""
 
 from __future__ import annotations
 

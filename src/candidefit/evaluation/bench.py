@@ -1,7 +1,6 @@
 """Speed benchmark (``candidefit bench``): CPU and wall time per fit of every method on seeded
 synthetic faces (one BLAS thread, medians of ``repeat`` fits), ``fit_many`` throughput with held
-workers, and eos's ``fit_shape_and_pose`` on the same landmarks when installed.
-"""
+workers, and eos's ``fit_shape_and_pose`` on the same landmarks when installed."""
 
 from __future__ import annotations
 
@@ -62,8 +61,7 @@ def _timed_ms(fn, repeat: int):
 def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: float = 1.0):
     """``n`` seeded synthetic faces of the evaluation protocol (:mod:`candidefit.evaluation.synthetic`,
     default :class:`~candidefit.evaluation.synthetic.SyntheticConfig`): iBUG-68 landmarks (68, 2) of
-    fold-free random expressions in random poses, 640 x 480, with ``noise_px`` Gaussian noise.
-    """
+    fold-free random expressions in random poses, 640 x 480, with ``noise_px`` Gaussian noise."""
     scheme = get_scheme("ibug68", model)
     faces = generate_faces(model, scheme, n, seed)
     return scheme, [face.landmarks_at(noise_px) for face in faces]
@@ -73,8 +71,7 @@ def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces
     """Steady-state throughput of ``fit_many`` (DLT-S-lambda) with ``j`` held workers for each
     ``j`` in ``jobs``: the timed start-up, an untimed warm-up call, then a timed call over
     ``faces`` repeated to at least ``n_faces``. Returns ``faces_per_s``, ``startup_s`` and
-    ``cpu_ms_per_face`` (each ``str(j)`` → value) and ``faces``.
-    """
+    ``cpu_ms_per_face`` (each ``str(j)`` → value) and ``faces``."""
     repeats = max(1, math.ceil(int(n_faces) / max(1, len(faces))))
     batch = [(f, IMAGE_SIZE) for f in faces] * repeats
     rates, startup, cpu = {}, {}, {}
@@ -129,8 +126,7 @@ def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
 @contextmanager
 def one_cpu() -> Iterator[int | None]:
     """Pin this process to the CPU it runs on (as pyperf does: a fit moved between cores pays
-    cache misses), yielding that CPU (None where it cannot pin); the affinity is restored on exit.
-    """
+    cache misses), yielding that CPU (None where it cannot pin); the affinity is restored on exit."""
     if not (hasattr(os, "sched_getaffinity") and hasattr(os, "sched_setaffinity")):
         yield None
         return
@@ -160,8 +156,7 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (:func:`_timed_fits`;
     ``progress(name)`` after each method), with DLT-S-lambda's (``proposed_*``, also with the fixed
     contour), A6-WP's (``reference_ms_median``), the head pose's (:func:`_timed_pose`), the ``fit_many``
-    throughput with ``jobs`` workers (empty: skipped) and, with ``eos_dir``, eos's and their ratios.
-    """
+    throughput with ``jobs`` workers (empty: skipped) and, with ``eos_dir``, eos's and their ratios."""
     from threadpoolctl import threadpool_limits
 
     scheme, faces = benchmark_faces(model, n, seed)
@@ -208,8 +203,7 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 def eos_setup(eos_dir: Path):
     """``(eos, model_with_expressions, mapper, edge_topology, contour_landmarks, model_contour)``
-    of the Surrey Face Model files in ``eos_dir``, or None without eos-py or a file.
-    """
+    of the Surrey Face Model files in ``eos_dir``, or None without eos-py or a file."""
     try:
         import eos
     except ImportError:
@@ -240,8 +234,7 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
     """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expressions, 5 iterations) on
     the finite landmarks of each face, with and without eos's contour fitting (median of
     ``repeat`` per face): ``faces`` and ``{name}_ms_median``/``_ms_p90`` of ``eos``, ``eos_wall``,
-    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file.
-    """
+    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file."""
     setup = eos_setup(eos_dir)
     if setup is None or not faces:
         return None
@@ -274,8 +267,7 @@ _EOS_KEYS = tuple(f"{name}_ms_{stat}" for name in ("eos", "eos_wall", "eos_no_co
 def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repeat: int = 20) -> dict | None:
     """eos's ``fit_shape_and_pose`` and DLT-S-lambda side by side on the annotated points of every
     ``.pts`` file in ``images_dir``: ``{"eos_ms_median", "candidefit_ms_median", "faces",
-    "repeat"}`` (CPU, median over photos), or None without eos-py or a ``.pts`` file.
-    """
+    "repeat"}`` (CPU, median over photos), or None without eos-py or a ``.pts`` file."""
     from threadpoolctl import threadpool_limits
 
     from candidefit.io.landmarks import read_landmarks
@@ -306,8 +298,7 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
                         method: str = PROPOSED, detect_scale: str | float = "auto") -> dict:
     """Frames per second of :func:`~candidefit.photo.tracking.track_video` (without the video) per stage
     (``decode``, by a decode-only pass, ``detection``, ``landmarks``, ``fit``, ``rest``, ``total``) and
-    the run's CPU time. Raises ``Interrupted`` when SIGINT/SIGTERM stopped it.
-    """
+    the run's CPU time. Raises ``Interrupted`` when SIGINT/SIGTERM stopped it."""
     import tempfile
 
     from candidefit.photo.detectors import detector_scheme, make_detector

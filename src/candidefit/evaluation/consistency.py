@@ -1,7 +1,6 @@
 """Consistency measures from the structure of MUCT (no ground truth): identity (ICC over subjects),
 rig (the cameras' yaw and pitch differences) and mirror (a mirrored image gives the mirrored fit),
-from the :class:`FitParams` rows of the MUCT evaluation.
-"""
+from the :class:`FitParams` rows of the MUCT evaluation."""
 
 from __future__ import annotations
 
@@ -23,8 +22,7 @@ _FLIP_X = np.array([-1.0, 1.0, 1.0])
 
 def head_pose(result) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
-    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose.
-    """
+    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose."""
     pose = result.pose
     if pose is None:
         return (float("nan"),) * 3
@@ -38,8 +36,7 @@ def head_pose(result) -> tuple[float, float, float]:
 def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     """The mirror partner of every vertex (the vertex at ``(−x, y, z)`` within ``tol``; among
     coincident ones, the one whose neighbours mirror the vertex's): ``m[i]``, ``i`` on the midline,
-    −1 where none.
-    """
+    −1 where none."""
     v = np.asarray(model.vertices, dtype=float)
     T = np.asarray(model.triangles)
     neighbours: list[set[int]] = [set() for _ in range(len(v))]
@@ -77,8 +74,7 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
 @dataclass(frozen=True)
 class UnitMirror:
     """How the mirror image acts on the parameters, ``p′[partner[j]] = sign[j]·p[j]``: the partner
-    units, their signs (−1 for a unit whose mirror is its negative) and the pairs by name.
-    """
+    units, their signs (−1 for a unit whose mirror is its negative) and the pairs by name."""
 
     shape_partner: tuple[int, ...]
     shape_sign: tuple[float, ...]
@@ -152,8 +148,7 @@ def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol
 def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
     """The left/right pairing of the shape and animation units: each unit's mirrored displacement
     field (:func:`vertex_mirror_map`) equals (up to ``rtol``, or negated) its partner's; a unit that
-    moves no vertex is paired by name. ValueError if the model is not left-right symmetric.
-    """
+    moves no vertex is paired by name. ValueError if the model is not left-right symmetric."""
     vmap = vertex_mirror_map(model)
     out = {}
     for what, units, names in (("shape", model.S, model.shape_unit_names),
@@ -186,8 +181,7 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
 @dataclass(frozen=True)
 class FitParams:
     """One fit of one MUCT face as the measures need it: ``shape``/``animation`` NaN where not
-    estimated, the pose (degrees) NaN when none; ``mark``: the shot letter of its name.
-    """
+    estimated, the pose (degrees) NaN when none; ``mark``: the shot letter of its name."""
 
     variant: str
     subject: int
@@ -210,8 +204,7 @@ def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
     """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
     unequal groups: ``σ_w² = MS_w``, ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N −
     Σn_g²/N)/(G − 1)``); ``(None, None)`` with fewer than 2 groups of 2 or no variance, ``σ_w/σ_b``
-    inf when ``σ_b = 0 < σ_w``.
-    """
+    inf when ``σ_b = 0 < σ_w``."""
     x = np.asarray(values, dtype=float)
     g = np.asarray(groups)
     ok = np.isfinite(x)
@@ -243,8 +236,7 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
                          mirror: UnitMirror | None = None) -> dict:
     """Per shape unit, the ICC over subjects and ``σ_w/σ_b`` (every face of a subject; mirrored
     faces mirrored back when ``mirror`` is given): ``icc_mean``, ``within_over_between_median``,
-    ``units`` ({name: {"icc", "within_over_between", "faces"}}), ``subjects``.
-    """
+    ``units`` ({name: {"icc", "within_over_between", "faces"}}), ``subjects``."""
     if not rows:
         return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
     S = np.array([r.shape for r in rows], dtype=float)
@@ -275,8 +267,7 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
 def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
     """Per camera pair (``a-b`` … ``a-e``), the yaw and pitch differences to camera ``reference``
     over the non-mirrored shots and their SD across shots: ``yaw_sd_deg``, ``pitch_sd_deg`` (means
-    over the pairs) and ``pairs``.
-    """
+    over the pairs) and ``pairs``."""
     shots: dict[tuple, dict[str, FitParams]] = {}
     for r in rows:
         if not r.mirrored:
@@ -314,8 +305,7 @@ def _median(x):
 def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None, d_animation=None) -> dict:
     """How far a mirrored face's fit is from the mirrored fit: per pair of copies ``|yaw + yaw′|``,
     ``|roll + roll′|``, ``|pitch − pitch′|`` (degrees) and the RMS of ``(mirror(p) − p′)·d_j`` over
-    the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too).
-    """
+    the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too)."""
     by: dict[tuple, dict[bool, FitParams]] = {}
     for r in rows:
         by.setdefault((r.subject, r.session, r.mark, r.camera), {})[r.mirrored] = r

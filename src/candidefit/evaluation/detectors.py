@@ -1,8 +1,7 @@
 """The photos of a folder through dlib (iBUG 68) and MediaPipe Face Mesh (478 points), as
 ``candidefit evaluate real --detector mediapipe`` prints it: faces found, time per stage,
 the landmark error against the ``.pts`` annotation at the iBUG-equivalent points
-(:func:`~candidefit.fit.schemes.shared_vertex_points`), and the DLT-S-lambda fit's RMSE and ``e_flip``.
-"""
+(:func:`~candidefit.fit.schemes.shared_vertex_points`), and the DLT-S-lambda fit's RMSE and ``e_flip``."""
 
 from __future__ import annotations
 
@@ -22,8 +21,7 @@ __all__ = ["compare_detectors", "landmark_error"]
 def landmark_error(detected: np.ndarray, scheme: str, annotation: np.ndarray) -> dict[str, float]:
     """``points`` (how many compared), ``median`` and ``mean`` distance of ``detected`` (in
     ``scheme``) to the iBUG-68 ``annotation`` at the iBUG-equivalent points, divided by the
-    annotation's outer-eye-corner distance.
-    """
+    annotation's outer-eye-corner distance."""
     pi, pd = shared_vertex_points(ibug68(), get_scheme(scheme))
     iod = float(np.linalg.norm(annotation[36] - annotation[45]))
     err = np.linalg.norm(np.asarray(detected)[pd] - np.asarray(annotation)[pi], axis=1) / iod
@@ -35,8 +33,7 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
     """Every photo of ``images`` through each of ``detectors`` (one not installed: left out, with a
     line to ``warn``), with its fit: ``rows`` (``image``, ``detector``, ``scheme``, ``faces``,
     ``detection_s``, ``landmarks_s``, ``fit_s``, ``landmark_error`` or None, ``rmse_px``,
-    ``e_flip``) and ``detectors``.
-    """
+    ``e_flip``) and ``detectors``."""
     from candidefit.evaluation.protocol import folder_photos
     from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detectors import detector_scheme, make_detector

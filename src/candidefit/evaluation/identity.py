@@ -8,8 +8,7 @@ is fitted with a shape held (pose and expression free) and its landmark MSE comp
 ``joint`` (the joint shape), ``mean_shape`` (the model's mean shape, ``s = 0``), ``one_image``
 (one other image's own shape, the mean over the four choices), ``mean_of_four`` (the mean of
 the four single-image shapes) and ``free`` (the view's own fit). The ICC of the joint shapes
-(cameras a–d) over a subject's sessions is given where a subject has several.
-"""
+(cameras a–d) over a subject's sessions is given where a subject has several."""
 
 from __future__ import annotations
 
@@ -125,8 +124,7 @@ def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None,
         ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape
         within a quarter of the gap between the mean shape and the free fit, and better than
         the mean of four), ``icc`` (joint shapes of cameras a–d and single camera-a shapes over
-        a subject's sessions), ``shots``, ``left_out`` (views the joint fits left out).
-    """
+        a subject's sessions), ``shots``, ``left_out`` (views the joint fits left out)."""
     fitters = fitters or Fitters()
     scheme = muct68()
     shots = _shots(faces)

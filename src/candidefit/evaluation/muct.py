@@ -1,6 +1,5 @@
 """The summary of ``candidefit evaluate muct`` (:func:`summarise_muct`): the paper's
-protocol beside the paper, every face, every camera, distributions, consistency and the targets.
-"""
+protocol beside the paper, every face, every camera, distributions, consistency and the targets."""
 
 from __future__ import annotations
 
@@ -180,8 +179,7 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
     """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and
     parameters) and ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces,
     ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
-    ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ...
-    """
+    ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ..."""
     from candidefit.evaluation.synthetic import max_displacement
 
     variants = list(config.variants)

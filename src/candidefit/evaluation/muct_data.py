@@ -1,7 +1,6 @@
 """The MUCT landmark data set (Milborrow, Morkel, Nicolls 2010), the paper's data: :func:`read_muct`
 (``0,0`` points NaN, malformed rows skipped and counted), face names ``iSSSLC-GX`` (:class:`MuctName`),
-mirroring and the evaluation's subsets (:func:`select_faces`, :func:`paper_protocol_faces`).
-"""
+mirroring and the evaluation's subsets (:func:`select_faces`, :func:`paper_protocol_faces`)."""
 
 from __future__ import annotations
 
@@ -54,8 +53,7 @@ class MuctName:
     """The parts of a MUCT face name ``iSSSLC-GX``.
 
     ``mark`` is ``X`` as written (``n``, ``g`` or a digit); ``glasses`` is True for ``g``, False
-    for ``n``, None for a digit (the name does not say).
-    """
+    for ``n``, None for a digit (the name does not say)."""
 
     mirrored: bool
     subject: int
@@ -90,8 +88,7 @@ def parse_muct_name(name: str) -> MuctName | None:
 @dataclass(frozen=True, eq=False)
 class MuctFace:
     """One MUCT face: ``name``, ``info`` (:class:`MuctName`), its ``line`` in the file, MUCT's
-    ``tag`` bit flags and its ``landmarks`` (68, 2) in pixels, NaN where unavailable.
-    """
+    ``tag`` bit flags and its ``landmarks`` (68, 2) in pixels, NaN where unavailable."""
 
     name: str
     info: MuctName
@@ -229,8 +226,7 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     skipping row (NAME): reason`` to ``warn`` (default :func:`warnings.warn`) and listed in
     :attr:`MuctData.skipped`; an ``ir`` row that is not its ``i`` row's mirror is kept, with a warning.
     InputError naming the file (and line) for an unreadable or empty file, an incomplete header, or
-    no face at all.
-    """
+    no face at all."""
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
@@ -292,8 +288,7 @@ def _check_mirrors(faces: Sequence[MuctFace], path, warn) -> None:
 
 def mirror_landmarks(landmarks, width: int = MUCT_IMAGE_SIZE[0]) -> np.ndarray:
     """The points of the left-right mirrored image (``width`` pixels wide) in the same point
-    order: point ``k`` is ``x' = width − 1 − x`` of point ``MUCT68_MIRROR[k]`` (NaN stays NaN).
-    """
+    order: point ``k`` is ``x' = width − 1 − x`` of point ``MUCT68_MIRROR[k]`` (NaN stays NaN)."""
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.shape[-2:] != (_N_POINTS, 2):
         raise InputError(f"mirror_landmarks needs 68 MUCT points, got an array of shape {lm.shape}")
@@ -319,8 +314,7 @@ def _order_key(face: MuctFace):
 
 def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None = None) -> list[MuctFace]:
     """The faces of ``subset`` (``all``, or ``frontal``: camera ``a``, not mirrored) ordered by
-    subject, session, camera, original before mirror; the first ``n`` if given.
-    """
+    subject, session, camera, original before mirror; the first ``n`` if given."""
     if subset not in MUCT_SUBSETS:
         raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
     out = [f for f in faces if subset == "all" or (f.info.camera == "a" and not f.info.mirrored)]
@@ -330,8 +324,7 @@ def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None =
 
 def paper_protocol_faces(faces: Iterable[MuctFace], n: int = PAPER_PROTOCOL_FACES) -> list[MuctFace]:
     """The paper's protocol: the first ``n`` subjects' camera-``a``, not mirrored face with all 68
-    points, of their first session (deterministic, one per person; the paper does not say which).
-    """
+    points, of their first session (deterministic, one per person; the paper does not say which)."""
     first: dict[int, MuctFace] = {}
     for f in faces:
         i = f.info

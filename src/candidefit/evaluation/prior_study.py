@@ -1,7 +1,6 @@
 """The prior study: every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t`` sweep with
 DLT-S-λ (and :data:`CONTINUATIONS`, :data:`SHAPE_RIDGE`), beside A6-WP and DLT, on MUCT and synthetic
-faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md).
-"""
+faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md)."""
 
 from __future__ import annotations
 
@@ -94,8 +93,7 @@ def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[Stud
 def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
     """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))`` of the ``shapes`` (F, 14) by
     ``subjects``, each unit times ``scale`` if given: 0 when a subject's images give one shape, 1
-    when they vary as much as the subjects do, NaN with fewer than two subjects.
-    """
+    when they vary as much as the subjects do, NaN with fewer than two subjects."""
     S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
     subj = np.asarray(subjects)
     names = sorted(set(subj.tolist()))
@@ -202,8 +200,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
                     muct_path=None, progress: Callable[[int, int], None] | None = None, frontal: int = 104) -> dict:
     """Run every configuration (default :func:`study_configs`) on the three sets of faces, ``jobs``
     configurations at a time: ``rows`` (the measures per configuration, with
-    ``frontal_below_a6_wp``), the set sizes and the settings.
-    """
+    ``frontal_below_a6_wp``), the set sizes and the settings."""
     jobs = check_jobs(jobs)
     if subject_step < 1 or trials < 1:
         raise InputError("subject_step and trials must be at least 1")

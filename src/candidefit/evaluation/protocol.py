@@ -1,7 +1,6 @@
 """The evaluation: every variant of the paper on synthetic, real and MUCT faces, one
 :class:`FitRecord` per face and :class:`FitConfig` (a failed fit recorded, never dropped), summarised
-by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics).
-"""
+by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics)."""
 
 from __future__ import annotations
 
@@ -88,8 +87,7 @@ class EvaluationConfig:
     table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
     :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
     :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
-    ``frontal``) and ``faces`` (the first N) for MUCT data.
-    """
+    ``frontal``) and ``faces`` (the first N) for MUCT data."""
 
     data: str = "synthetic"
     trials: int = 200
@@ -395,8 +393,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
     photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
     dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
-    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo.
-    """
+    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo."""
     import warnings
 
     from candidefit.io.landmarks import read_landmarks
@@ -439,8 +436,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 
 class _EvaluationWorker:
     """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
-    at their first face); ``warmed``: its first face was fitted once untimed.
-    """
+    at their first face); ``warmed``: its first face was fitted once untimed."""
 
     def __init__(self, model: CandideModel):
         self.model = model
@@ -520,8 +516,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
     """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
     group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
-    ``summary["warnings"]`` either way).
-    """
+    ``summary["warnings"]`` either way)."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()

@@ -1,8 +1,7 @@
 """The Markdown report, tables and PNG plots of ``candidefit evaluate`` (matplotlib, Agg):
 :func:`write_report` writes ``report.md``, ``results.json``, ``records.csv``, ``boxplots.png``
 (the paper's Fig. 4), ``lambda_t.png``, ``lambda_c.png``, ``noise.png`` and ``per_face.png``
-(Fig. 5), on real data per group of faces (``annotated``, ``dlib``).
-"""
+(Fig. 5), on real data per group of faces (``annotated``, ``dlib``)."""
 
 from __future__ import annotations
 
@@ -377,8 +376,7 @@ def _comparison_lines(block: dict) -> list[str]:
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths.
-    """
+    ``command``: the command line, quoted in the report) and return their paths."""
     if result.summary.get("data") == "muct":
         return write_muct_report(result, out_dir, command)
     out = Path(out_dir)

@@ -1,7 +1,6 @@
 """Seeded synthetic faces with ground truth, for the evaluation: fold-free random shape and
 expression (:func:`fold_free_limits`), a random pose before a pinhole camera, Gaussian pixel noise;
-face ``i`` has the ``i``-th child of ``SeedSequence(seed)`` (steps: docs/research/code_notes.md).
-"""
+face ``i`` has the ``i``-th child of ``SeedSequence(seed)`` (steps: docs/research/code_notes.md)."""
 
 from __future__ import annotations
 
@@ -37,8 +36,7 @@ class SyntheticConfig:
     ``yaw_range``, ``pitch_range``, ``roll_range`` (degrees); ``focal_length`` and ``image_size``
     (pixels, principal point at the centre); ``noise_px`` (σ per coordinate); ``max_resample``
     redraws of a folded mesh; ``jaw``: the jaw-line points on the projected outline
-    (``silhouette``, fit with ``contour="dynamic"``) or at their vertices (``vertices``, fixed).
-    """
+    (``silhouette``, fit with ``contour="dynamic"``) or at their vertices (``vertices``, fixed)."""
 
     shape_amplitude: float = 0.1
     animation_amplitude: float = 0.1
@@ -90,8 +88,7 @@ class SyntheticFace:
     (``active_units`` non-zero), pose (``yaw``, ``pitch``, ``roll``, degrees), ``camera`` and mesh
     ``v_true``; ``clean_points`` (scheme order, NaN rows: no vertex) and the unit ``noise_pattern``
     (the points at σ are ``clean_points + σ·pattern``); ``noise_px``, ``resamples`` (folded draws
-    thrown away), ``jaw`` (:class:`SyntheticConfig`) and ``index`` in its batch.
-    """
+    thrown away), ``jaw`` (:class:`SyntheticConfig`) and ``index`` in its batch."""
 
     index: int
     shape: np.ndarray
@@ -126,16 +123,14 @@ class SyntheticFace:
 
 def max_displacement(units: np.ndarray, n_vertices: int) -> np.ndarray:
     """``max_i ‖U_{i,:,j}‖`` of each unit of ``units`` (3N, K) (``S`` or ``A``): model units per
-    unit of parameter (CANDIDE-3: FAP units 1.0, AUVs 0.03-0.28, shape units 0.05-0.2).
-    """
+    unit of parameter (CANDIDE-3: FAP units 1.0, AUVs 0.03-0.28, shape units 0.05-0.2)."""
     return np.linalg.norm(np.asarray(units).reshape(n_vertices, 3, -1), axis=1).max(axis=0)
 
 
 def fold_free_limits(model: CandideModel, which: str, amplitude: float, steps: int = 100) -> np.ndarray:
     """``[L⁺, L⁻]`` per unit (K, 2): the largest displacement (≤ ``amplitude``, on a grid of
     ``steps``) each unit alone can cause in either direction without folding the mesh (0 if the
-    first step folds).
-    """
+    first step folds)."""
     M = model.S if which == "shape" else model.A
     n = model.n_vertices
     d = max_displacement(M, n)
@@ -165,8 +160,7 @@ class SyntheticGenerator:
     """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces;
     what they share (unit displacements, fold-free limits, neutral normals, the contour setup) is
     computed once. Each face is the one :func:`generate_face` draws from the same seed, bit for
-    bit. InputError naming the field for bad ranges.
-    """
+    bit. InputError naming the field for bad ranges."""
 
     #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
     chunk_size = 64
@@ -215,8 +209,7 @@ class SyntheticGenerator:
 
     def _fold_free(self, v_hat: np.ndarray) -> np.ndarray:
         """``E_flip(v̂) = 0`` for a batch of meshes (B, N, 3): bool (B,), tested on the sign of
-        ``c_k·n(T̄_k)`` (``c = e1 × e2``), a triangle within rounding of 0 decided by ``e_flip`` itself.
-        """
+        ``c_k·n(T̄_k)`` (``c = e1 × e2``), a triangle within rounding of 0 decided by ``e_flip`` itself."""
         i0, i1, i2 = self._tri
         p0 = v_hat[:, i0]
         e1, e2 = v_hat[:, i1] - p0, v_hat[:, i2] - p0  # (B, T, 3)
@@ -253,8 +246,7 @@ class SyntheticGenerator:
 
     def faces(self, seeds, first_index: int = 0) -> list[SyntheticFace]:
         """One face per seed (e.g. :func:`face_seeds`), indexed from ``first_index``; InputError when
-        no fold-free mesh is found in ``max_resample + 1`` draws.
-        """
+        no fold-free mesh is found in ``max_resample + 1`` draws."""
         seeds = list(seeds)
         out: list[SyntheticFace] = []
         for start in range(0, len(seeds), self.chunk_size):
@@ -315,8 +307,7 @@ def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: Syn
     """Draw one synthetic face from ``seed`` (an int, SeedSequence or Generator); ``index`` is
     stored in it. Makes a new :class:`SyntheticGenerator` (about 0.5 s): hold one, or call
     :func:`generate_faces`, for many. InputError for bad ranges or no fold-free mesh in
-    ``max_resample + 1`` draws.
-    """
+    ``max_resample + 1`` draws."""
     return SyntheticGenerator(model, scheme, config).face(seed, index)
 
 

@@ -1,7 +1,6 @@
 """The standard errors' coverage on synthetic faces (issue 22): how often the true unit lies within
 ±1.96 standard errors of the fit, per unit, and the per-unit calibration ``(a_j, b_j)`` of
-:mod:`candidefit.fit.uncertainty` fitted to it (docs/research/uncertainty.md).
-"""
+:mod:`candidefit.fit.uncertainty` fitted to it (docs/research/uncertainty.md)."""
 
 from __future__ import annotations
 

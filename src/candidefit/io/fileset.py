@@ -1,6 +1,5 @@
 """The commit protocol of a result's files: :class:`FileSet` writes them beside each other and
-commits them together, its JSON manifest last.
-"""
+commits them together, its JSON manifest last."""
 
 from __future__ import annotations
 
@@ -53,8 +52,7 @@ def _sha256(path: Path) -> tuple[int, str]:
 
 def listed_files(manifest: str | Path) -> list[str]:
     """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``, or an
-    older manifest's ``outputs`` paths); nothing for a missing or unreadable manifest.
-    """
+    older manifest's ``outputs`` paths); nothing for a missing or unreadable manifest."""
     try:
         d = json.loads(Path(manifest).read_text(encoding="utf-8"))
         out = d.get("outputs") or {}
@@ -80,8 +78,7 @@ class FileSet:
     point), then the stale files of the previous manifest(s) (``previous`` too; only names
     ``owned(name)`` allows) are removed. A manifest's listed files therefore exist and are complete;
     a failed run leaves the previous set as it was. A context manager: what is not committed is
-    removed on leaving.
-    """
+    removed on leaving."""
 
     def __init__(self, folder: str | Path, manifest: str, owned: Callable[[str], bool] | None = None,
                  previous: Iterable[str] = ()):
@@ -131,8 +128,7 @@ class FileSet:
 
     def commit(self, document: dict) -> Path:
         """Write ``document`` (listing :meth:`listing` in ``outputs.files``) as the manifest and commit
-        the set; the manifest's path. InputError when a file cannot be written (the previous set stays).
-        """
+        the set; the manifest's path. InputError when a file cannot be written (the previous set stays)."""
         target = self.folder / self.manifest
         try:
             text = json.dumps(document, indent=2, allow_nan=False) + "\n"

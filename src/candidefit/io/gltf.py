@@ -7,8 +7,7 @@ triangles wound outwards, one double-sided material), one morph target per anima
 transform ``world = F (R X + t)`` (``F = diag(1, -1, -1)``: glTF's axes, a frontal face the
 identity), and for a track one animation with one keyframe per frame (docs/formats.md, "glTF").
 Only this module imports pygltflib (``pip install 'candidefit[gltf]'``); :func:`read_glb` reads
-the files back.
-"""
+the files back."""
 
 from __future__ import annotations
 
@@ -150,8 +149,7 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
     ------
     InputError
         Parameters of the wrong length or not finite, keyframes that do not fit (naming the
-        argument), pygltflib not installed.
-    """
+        argument), pygltflib not installed."""
     lib = _pygltflib()
     s = _vector(shape, model.n_shape_units, "shape")
     a = _vector(animation, model.n_animation_units, "animation")
@@ -250,8 +248,7 @@ def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
     Raises
     ------
     InputError
-        No rows, no frame with a face, or rows lacking a column (naming ``rows``).
-    """
+        No rows, no frame with a face, or rows lacking a column (naming ``rows``)."""
     if not rows:
         raise InputError("the track has no frames", param="rows")
     anim_cols = [f"animation:{n}" for n in model.animation_unit_names]
@@ -344,8 +341,7 @@ def read_glb(source: str | Path | bytes) -> GlbContent:
     Raises
     ------
     InputError
-        Not a glTF binary of this kind (naming the file and what is missing).
-    """
+        Not a glTF binary of this kind (naming the file and what is missing)."""
     lib = _pygltflib()
     where = None if isinstance(source, bytes | bytearray) else Path(source)
     data = bytes(source) if where is None else read_regular_file(where, GLB_MAX_BYTES, "glTF")  # type: ignore[arg-type]

@@ -1,7 +1,6 @@
 """Landmark files: :func:`read_landmarks` (``.pts``, ``.csv``, ``.json``) and :func:`write_pts`;
 every malformed file raises :class:`~candidefit.errors.InputError` naming the file and the
-line (the formats are in docs/landmarks.md).
-"""
+line (the formats are in docs/landmarks.md)."""
 
 from __future__ import annotations
 

@@ -19,8 +19,7 @@ back with :func:`read_mesh`:
 ========  ======================================================================================
 
 ``.gltf`` is refused: trimesh writes its buffers as separate files, which cannot be written
-atomically; use ``.glb``.
-"""
+atomically; use ``.glb``."""
 
 from __future__ import annotations
 
@@ -123,8 +122,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
     Raises
     ------
     InputError
-        Wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex.
-    """
+        Wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex."""
     import trimesh
 
     v, t, c = _check_arrays(vertices, triangles, vertex_colors)
@@ -173,8 +171,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     Raises
     ------
     InputError
-        Unknown file type (naming ``path``), bad arrays, or the file cannot be written.
-    """
+        Unknown file type (naming ``path``), bad arrays, or the file cannot be written."""
     path = Path(path)
     ft = mesh_file_type(path, file_type)
     data = to_trimesh(vertices, triangles, vertex_colors, uv).export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
@@ -190,8 +187,7 @@ def read_mesh(path: str | Path):
     Raises
     ------
     InputError
-        If the file is missing or trimesh cannot read it as a triangle mesh.
-    """
+        If the file is missing or trimesh cannot read it as a triangle mesh."""
     import trimesh
 
     path = check_regular_file(path, None, "mesh")

@@ -1,6 +1,5 @@
 """Writing tables of rows (dicts keyed by column name): CSV always, Parquet beside it when pyarrow
-imports (None or NaN: an empty CSV cell).
-"""
+imports (None or NaN: an empty CSV cell)."""
 
 from __future__ import annotations
 
@@ -62,8 +61,7 @@ def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Pa
 
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
     """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports), each
-    atomically; the files written.
-    """
+    atomically; the files written."""
     path = write_file(path, csv_text(rows, columns))
     written = [path]
     if not have_pyarrow():

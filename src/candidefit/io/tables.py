@@ -1,6 +1,5 @@
 """Column names of the per-frame track table (docs/formats.md): long (the default file), short
-(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``); the OpenFace CSV: :mod:`candidefit.photo.openface`.
-"""
+(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``); the OpenFace CSV: :mod:`candidefit.photo.openface`."""
 
 from __future__ import annotations
 
@@ -44,24 +43,21 @@ _AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
 
 def long_columns(model: CandideModel) -> list[str]:
     """Column names of the long (default) table: :data:`BASE_COLUMNS`, then ``shape:<name>`` and
-    ``animation:<name>`` per unit, in file order.
-    """
+    ``animation:<name>`` per unit, in file order."""
     return (list(BASE_COLUMNS) + [f"shape:{n}" for n in model.shape_unit_names]
             + [f"animation:{n}" for n in model.animation_unit_names])
 
 
 def shape_unit_short_ids(model: CandideModel) -> tuple[str, ...]:
     """Short ids of the shape units, ``SU0`` … ``SU13`` in file order (they carry no number of their
-    own).
-    """
+    own)."""
     return tuple(f"SU{k}" for k in range(model.n_shape_units))
 
 
 def short_column_names(model: CandideModel) -> dict[str, str]:
     """Long column name → short, for every column of :func:`long_columns` (base columns unchanged,
     shape units :func:`shape_unit_short_ids`, animation units the model's ids); InputError when two
-    units share a short id.
-    """
+    units share a short id."""
     names = {c: SHORT_BASE_COLUMNS.get(c, c) for c in BASE_COLUMNS}
     names.update({f"shape:{n}": s for n, s in zip(model.shape_unit_names, shape_unit_short_ids(model), strict=True)})
     names.update({f"animation:{n}": s for n, s in zip(model.animation_unit_names, model.animation_unit_ids,
@@ -80,8 +76,7 @@ def short_columns(model: CandideModel) -> list[str]:
 
 def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
     """A row keyed by long names as the same values keyed by the short ``names``
-    (:func:`short_column_names`), in their order.
-    """
+    (:func:`short_column_names`), in their order."""
     return {short: row.get(long) for long, short in names.items()}
 
 
@@ -128,8 +123,7 @@ def current_header(header: Sequence[str]) -> list[str]:
 
 def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, list[str]]:
     """The naming a header follows (``'long'`` or ``'short'``, fewer missing; long on a tie) and its
-    columns not in ``columns``, in table order.
-    """
+    columns not in ``columns``, in table order."""
     have = set(columns)
     long_missing = [c for c in long_columns(model) if c not in have]
     short_missing = [c for c in short_columns(model) if c not in have]
@@ -140,8 +134,7 @@ def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, l
 
 def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path | None = None) -> str:
     """The naming (``'long'`` or ``'short'``) of a table's header; InputError naming ``path`` and the
-    missing columns (the first five and how many) when it has neither.
-    """
+    missing columns (the first five and how many) when it has neither."""
     naming, missing = missing_columns(columns, model)
     if missing:
         shown = ", ".join(missing[:5]) + (f" … ({len(missing)} in all)" if len(missing) > 5 else "")
@@ -173,8 +166,7 @@ def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
 def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
     """Read a track table CSV (long or short names) back into rows keyed by the long names, valued as
     :func:`candidefit.photo.rows.frame_row` makes them; InputError naming the file (and line) for
-    anything malformed or of another model.
-    """
+    anything malformed or of another model."""
     path = Path(path)
     data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")
     try:

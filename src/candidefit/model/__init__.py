@@ -3,8 +3,7 @@ file format, and where the model file is found and installed.
 
 Modules: :mod:`~candidefit.model.candide` (:class:`CandideModel`, :func:`deform`),
 :mod:`~candidefit.model.wfm` (read/parse/format/write ``.wfm``), :mod:`~candidefit.model.lookup`
-(:func:`find_model`, :func:`load_model`, :func:`install_model`).
-"""
+(:func:`find_model`, :func:`load_model`, :func:`install_model`)."""
 
 from candidefit.model.candide import CandideModel, deform
 from candidefit.model.lookup import (

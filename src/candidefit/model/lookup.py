@@ -48,8 +48,7 @@ def find_model(path: str | Path | None = None) -> Path:
     Raises
     ------
     InputError
-        If no model is found; the message lists every place looked at and how to provide one.
-    """
+        If no model is found; the message lists every place looked at and how to provide one."""
     places = model_search_path(path)
     for how, p in places:
         if p.is_file():

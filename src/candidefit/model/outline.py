@@ -8,8 +8,7 @@ from the mouth (the cheek and jaw edges that become the silhouette of a turned f
 lips' contact line (a boundary of the mesh, at ``y = MOUTH_LINE_Y``) is not an outline.
 
 The constants are in CANDIDE-3 model units (the neutral face spans about -1 to 1 in y, with the
-eyes near y = 0.4 and the mouth at y = -0.46).
-"""
+eyes near y = 0.4 and the mouth at y = -0.46)."""
 
 from __future__ import annotations
 

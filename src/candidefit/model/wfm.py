@@ -9,8 +9,7 @@ ends, UTF-8 or Latin-1 text, and extra comment or blank lines between items. A v
 than once inside one unit has its displacements added up, as a program applying the entries one
 after another would do. Anything else that is wrong raises :class:`~candidefit.errors.InputError`
 naming the file and the line. The file must end with ``# END OF FILE`` so that a file cut
-short after a complete unit is still recognised as truncated.
-"""
+short after a complete unit is still recognised as truncated."""
 
 from __future__ import annotations
 
@@ -141,8 +140,7 @@ def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
     """Name and FAP unit of a unit from the comment lines before its vertex count.
 
     The name is the last non-empty comment before the count, or before a trailing FAP-unit
-    line (``# MNS``); earlier comments (separators, notes between units) are ignored.
-    """
+    line (``# MNS``); earlier comments (separators, notes between units) are ignored."""
     texts = [c for _, c in comments if c]
     fap = None
     if len(texts) >= 2 and _FAP_UNIT_RE.match(texts[-1]):
@@ -293,8 +291,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
     Raises
     ------
     InputError
-        If the file is empty, binary, truncated, or has a malformed or inconsistent item.
-    """
+        If the file is empty, binary, truncated, or has a malformed or inconsistent item."""
     where = "<string>" if path is None else path
     lines = _Lines(_decode(text, where), where)
     found: dict[str, Any] = {}
@@ -322,8 +319,7 @@ def read_wfm(path: str | Path) -> CandideModel:
     Raises
     ------
     InputError
-        If the file cannot be read or is malformed (the message names the file and line).
-    """
+        If the file cannot be read or is malformed (the message names the file and line)."""
     path = Path(path)
     return parse_wfm(_read_bytes(path), path)
 
@@ -361,8 +357,7 @@ def format_wfm(model: CandideModel) -> str:
     Raises
     ------
     ValueError
-        If a unit name or texture item could not be read back as written (empty name, line break).
-    """
+        If a unit name or texture item could not be read back as written (empty name, line break)."""
     for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
         if "\n" in text or "\r" in text:
             raise ValueError(f"unit name or texture item with a line break: {text!r}")
@@ -390,8 +385,7 @@ def format_wfm(model: CandideModel) -> str:
 def write_wfm(model: CandideModel, path: str | Path) -> Path:
     """Write ``model`` as a ``.wfm`` file, atomically (temporary file, then rename).
 
-    Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`).
-    """
+    Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`)."""
     from candidefit.util.atomic import atomic_write_text
 
     path = Path(path)

@@ -1,8 +1,7 @@
 """Writing files atomically: temporary files ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX``
 (:data:`TMP_PREFIX`; :func:`remove_stale_temp_files` removes those of ended processes),
 :func:`atomic_path` and :func:`write_file` (a failure is one InputError
-``PATH: cannot write: REASON``).
-"""
+``PATH: cannot write: REASON``)."""
 
 from __future__ import annotations
 
@@ -31,8 +30,7 @@ _TMP_NAME = re.compile(re.escape(TMP_PREFIX) + r"(\d+)-")
 
 def temp_path(folder: str | Path, suffix: str = "") -> Path:
     """Create an empty temporary file ``FOLDER/.candidefit-tmp-PID-XXXXXXXX.SUFFIX`` (an ASCII name
-    keeping only ``suffix``) and return it.
-    """
+    keeping only ``suffix``) and return it."""
     if suffix and not suffix.isascii():
         suffix = ""
     fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{os.getpid()}-", suffix=suffix, dir=folder)
@@ -66,8 +64,7 @@ def _publishable(tmp: str | Path) -> None:
 @contextmanager
 def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path`` (with its suffix, or ``suffix``); renamed onto ``path``
-    on success, removed on an exception or interruption.
-    """
+    on success, removed on an exception or interruption."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = None
@@ -92,8 +89,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically as UTF-8 (undecodable names escaped as
-    :func:`candidefit.util.paths.shown_path` prints them).
-    """
+    :func:`candidefit.util.paths.shown_path` prints them)."""
     return atomic_write_bytes(path, shown_path(text).encode("utf-8"))
 
 
@@ -109,8 +105,7 @@ def cannot_write(path: str | Path, exc: OSError) -> InputError:
 def write_file(path: str | Path, data: bytes | str | Callable[[Path], object]) -> Path:
     """Write ``data`` (bytes, UTF-8 text, or a function that writes the file at the temporary path it
     is given) to ``path`` atomically, making missing folders; returns ``path``; InputError
-    (:func:`cannot_write`) when the file system refuses.
-    """
+    (:func:`cannot_write`) when the file system refuses."""
     path = Path(path)
     try:
         if callable(data):

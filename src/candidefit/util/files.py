@@ -1,7 +1,6 @@
 """Reading user-given input files safely: regular files only, bounded in size, never blocking (a
 FIFO, a device, a folder are refused before a byte is read; how and the limits:
-docs/research/robustness.md).
-"""
+docs/research/robustness.md)."""
 
 from __future__ import annotations
 
@@ -58,8 +57,7 @@ def _os_error(exc: OSError, path: Path, what: str) -> InputError:
 def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Path:
     """Refuse (InputError naming the file) ``path`` unless it is an existing regular file of at most
     ``max_bytes`` (None: no limit); for readers that hand the path on to another library; returns
-    ``path``. ``what`` names the file's kind in the message.
-    """
+    ``path``. ``what`` names the file's kind in the message."""
     path = Path(path)
     try:
         st = os.stat(path)
@@ -73,8 +71,7 @@ def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Pa
 
 def read_regular_file(path: str | Path, max_bytes: int | None, what: str) -> bytes:
     """The bytes of a regular file of at most ``max_bytes`` (None: no limit), never blocking (stat,
-    open with ``O_NONBLOCK``, fstat, bounded read); InputError naming the file otherwise.
-    """
+    open with ``O_NONBLOCK``, fstat, bounded read); InputError naming the file otherwise."""
     path = check_regular_file(path, max_bytes, what)
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
         | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)

@@ -40,8 +40,7 @@ def to_jsonable(x: Any) -> Any:
 
 def parse_json(text: str, path: str | Path | None, what: str) -> Any:
     """The JSON document ``text`` of the file ``path``, or one InputError naming the file (a syntax
-    error with its line, a too long integer, nesting too deep for ``what``).
-    """
+    error with its line, a too long integer, nesting too deep for ``what``)."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:

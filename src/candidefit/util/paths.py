@@ -23,8 +23,7 @@ def shared_dir() -> Path:
 
 def stored_path(path: str | Path) -> str:
     """The path to record in a result file: absolute (symbolic links kept) when it names an existing
-    file, else as given (a camera, a URL).
-    """
+    file, else as given (a camera, a URL)."""
     p = Path(path)
     try:
         return os.path.abspath(p) if p.exists() else str(path)
@@ -51,8 +50,7 @@ def _opencv_safe(s: str) -> bool:
 @contextmanager
 def opencv_path(path: str | Path) -> Iterator[str]:
     """A path string OpenCV can take for ``path`` (it crashes on undecodable bytes): such a path is
-    reached through an ASCII symbolic link in a temporary folder, removed afterwards.
-    """
+    reached through an ASCII symbolic link in a temporary folder, removed afterwards."""
     s = os.fspath(path)
     if _opencv_safe(s):
         yield s
@@ -77,8 +75,7 @@ def opencv_path(path: str | Path) -> Iterator[str]:
 @contextmanager
 def output_folder(path: str | Path | None) -> Iterator[None]:
     """Run the block, then remove the folders of ``path`` (None: nothing) that it created and that are
-    still empty: a command that fails before writing leaves no empty output folder.
-    """
+    still empty: a command that fails before writing leaves no empty output folder."""
     missing: list[Path] = []
     if path is not None:
         p = Path(path).absolute()

@@ -1,6 +1,5 @@
 """Signals: :func:`signals_raise` turns SIGTERM into an exception like SIGINT's, so every context
-manager cleans up; :func:`signals_deferred` holds SIGINT/SIGTERM back during a commit.
-"""
+manager cleans up; :func:`signals_deferred` holds SIGINT/SIGTERM back during a commit."""
 
 from __future__ import annotations
 
@@ -26,8 +25,7 @@ class Interrupted(KeyboardInterrupt):
 
 class _RaisingHandler:
     """The SIGINT/SIGTERM handler of :func:`signals_raise`: raises :class:`Interrupted`, or inside
-    :func:`signals_deferred` records the signal to raise on leaving it.
-    """
+    :func:`signals_deferred` records the signal to raise on leaving it."""
 
     def __init__(self) -> None:
         self.depth = 0
@@ -59,8 +57,7 @@ STUCK_AFTER_S = 5.0
 class _Watchdog:
     """A thread that ends the process (status ``128 + signum``, after ``on_stuck(signum)``) when a
     SIGINT/SIGTERM has not reached its Python handler for :data:`STUCK_AFTER_S` (the main thread
-    blocked in C; docs/research/robustness.md).
-    """
+    blocked in C; docs/research/robustness.md)."""
 
     def __init__(self, handler: _RaisingHandler, on_stuck: Callable[[int], None] | None, r: int, w: int):
         self._handler, self._on_stuck, self._r, self._w = handler, on_stuck, r, w
@@ -117,8 +114,7 @@ class _Watchdog:
 def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[None]:
     """While inside (main thread only), SIGINT and SIGTERM raise :class:`Interrupted` (a
     KeyboardInterrupt), so that cleanup runs; a signal that cannot reach Python ends the process
-    after :data:`STUCK_AFTER_S` (``on_stuck(signum)`` first).
-    """
+    after :data:`STUCK_AFTER_S` (``on_stuck(signum)`` first)."""
     if not _in_main_thread():
         yield
         return
@@ -140,8 +136,7 @@ def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[Non
 def signals_deferred() -> Iterator[None]:
     """Hold SIGINT and SIGTERM back while inside (a commit is never cut in the middle); inside
     :func:`signals_raise` the signal is raised as :class:`Interrupted` on leaving, a second one at
-    once (a blocked block stays interruptible); elsewhere they are blocked and delivered on leaving.
-    """
+    once (a blocked block stays interruptible); elsewhere they are blocked and delivered on leaving."""
     if not _in_main_thread():
         yield
         return

@@ -1,6 +1,5 @@
 """Reading user text files for the parsers: UTF-8 text, line numbers, cells and numbers, each
-error an :class:`~candidefit.errors.InputError` naming the file and the line.
-"""
+error an :class:`~candidefit.errors.InputError` naming the file and the line."""
 
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 """Worker processes for ``Fitter.fit_many`` and the experiments: :func:`map_in_workers` (results in
 input order, whatever the number of workers) on a :class:`WorkerPool` that a caller may hold,
 and :func:`run_in_workers` (results as they finish); Ctrl-C and errors terminate the workers at
-once, a dead worker is one CandidefitError (docs/research/robustness.md).
-"""
+once, a dead worker is one CandidefitError (docs/research/robustness.md)."""
 
 from __future__ import annotations
 
@@ -30,8 +29,7 @@ def usable_cpus() -> int:
 def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list, controller: Any) -> None:
     """Worker set-up: SIGINT ignored, SIGTERM's default action, the caller's warning filters, one BLAS
     thread (through ``controller``, the caller's threadpoolctl controller, when given), then
-    ``initializer(*initargs)``.
-    """
+    ``initializer(*initargs)``."""
     import signal
     import warnings
 
@@ -110,8 +108,7 @@ def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, 
     """``[fn(state, t) for t in tasks]`` by ``jobs`` worker processes (in this process when ``jobs`` is
     1 or there is one task), each given ``state`` once and running chunks of ``chunk_size`` tasks;
     in input order. ``fn`` must be a module-level function; ``progress(done, total)`` after each
-    chunk; ``what`` names the pool in the error of a dead worker (CandidefitError).
-    """
+    chunk; ``what`` names the pool in the error of a dead worker (CandidefitError)."""
     tasks = list(tasks)
     total = len(tasks)
     if jobs <= 1 or total <= 1:
@@ -132,8 +129,7 @@ class WorkerPool:
     """``jobs`` worker processes (one BLAS thread each) holding ``state`` (given once; each runs
     ``warm_up(state)`` at its start), running :meth:`map` calls until :meth:`close`; a context
     manager. Ctrl-C or an error during a map terminates the workers and closes the pool; a dead
-    worker is one CandidefitError. ``start_timeout``: seconds a started worker waits for the others.
-    """
+    worker is one CandidefitError. ``start_timeout``: seconds a started worker waits for the others."""
 
     def __init__(self, jobs: int, state: Any = None, warm_up: Callable | None = None, what: str = "a worker",
                  start_timeout: float = 300.0):
@@ -210,8 +206,7 @@ class WorkerPool:
     def map(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> list:
         """``[fn(state, t) for t in tasks]`` by the workers in chunks of ``chunk_size`` (default
-        :func:`chunk_size_for`), in input order; ``progress(done, total)`` after each chunk.
-        """
+        :func:`chunk_size_for`), in input order; ``progress(done, total)`` after each chunk."""
         from contextlib import closing
 
         tasks = list(tasks)
@@ -227,8 +222,7 @@ class WorkerPool:
 
     def map_chunks(self, fn: Callable, tasks: Sequence, chunk_size: int | None = None) -> Generator:
         """Yield ``(start, results)`` per chunk of ``tasks`` as the workers finish them; close the
-        generator when stopping early (the workers are then terminated).
-        """
+        generator when stopping early (the workers are then terminated)."""
         ex = self._open()
         tasks = list(tasks)
         size = chunk_size_for(len(tasks), self.jobs) if chunk_size is None else max(1, int(chunk_size))
@@ -276,8 +270,7 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
                    initargs: tuple = (), what: str = "an evaluation") -> Generator:
     """Yield ``fn(task)`` of every task as ``jobs`` worker processes finish them (``initializer(*initargs)``
     run once in each); stopping early cancels the queued tasks and terminates the workers; a dead
-    worker is one CandidefitError naming ``what``.
-    """
+    worker is one CandidefitError naming ``what``."""
     import multiprocessing
     import warnings
 
@@ -307,8 +300,7 @@ def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callab
 @contextmanager
 def _signals_deferred_while_forking():
     """Hold SIGINT and SIGTERM back while the block forks workers, then deliver the first (a signal
-    inside the fork handlers would leave the logging lock taken; main thread only).
-    """
+    inside the fork handlers would leave the logging lock taken; main thread only)."""
     import signal
     import threading
 

@@ -1,7 +1,6 @@
 """``candidefit view``: a self-contained HTML viewer of a fit or a track: :func:`~candidefit.view.scene.load_scene`
 reads the input, :func:`~candidefit.view.page.write_page` makes the page (the mesh, unit sliders,
-play/pause for a track), :func:`~candidefit.view.serve.serve_page` serves it on 127.0.0.1.
-"""
+play/pause for a track), :func:`~candidefit.view.serve.serve_page` serves it on 127.0.0.1."""
 
 from candidefit.view.frames import MAX_TRACK_IMAGE_BYTES, MAX_TRACK_IMAGES, FrameImages
 from candidefit.view.page import MESH_COLOR, page_data, render_page, write_page

@@ -1,8 +1,7 @@
 """The images under the mesh: a photo, or each track row's video frame, as JPEG bytes scaled to
 :data:`TRACK_IMAGE_SIDE`; at most :data:`MAX_TRACK_IMAGES` frames (every k-th beyond) and
 :data:`MAX_TRACK_IMAGE_BYTES` bytes are embedded, a row without its own showing the nearest
-earlier one.
-"""
+earlier one."""
 
 from __future__ import annotations
 
@@ -31,8 +30,7 @@ TRACK_JPEG_QUALITY = 70
 @dataclass(frozen=True, eq=False)
 class Background:
     """The photo or video frame under the mesh: JPEG bytes, their ``width``/``height``, ``scale``
-    (JPEG pixels per image pixel, ≤ 1) and whether it is a ``video_frame``.
-    """
+    (JPEG pixels per image pixel, ≤ 1) and whether it is a ``video_frame``."""
 
     jpeg: bytes
     width: int
@@ -44,8 +42,7 @@ class Background:
 @dataclass(frozen=True, eq=False)
 class FrameImages:
     """The embedded video frames of a track: the JPEGs (all of one size), their video frame indices
-    (increasing), the ``stride`` used and ``notes`` on what was left out.
-    """
+    (increasing), the ``stride`` used and ``notes`` on what was left out."""
 
     jpegs: tuple[bytes, ...]
     video_frames: tuple[int, ...]
@@ -56,8 +53,7 @@ class FrameImages:
 
 def encode_jpeg(image: np.ndarray, side: int, quality: int, path: Path, video_frame: bool = False) -> Background:
     """``image`` (BGR) scaled down to at most ``side`` pixels on its longer side, as JPEG bytes
-    (InputError naming ``path`` when OpenCV cannot encode it).
-    """
+    (InputError naming ``path`` when OpenCV cannot encode it)."""
     import cv2  # the caller read the image with OpenCV
 
     h, w = image.shape[:2]
@@ -79,8 +75,7 @@ def _kept(wanted: Sequence[int]) -> tuple[list[int], int]:
 
 def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
     """The frames ``wanted`` (video frame indices, any order) of ``video`` as :class:`FrameImages`;
-    InputError when the video cannot be read or has none of them.
-    """
+    InputError when the video cannot be read or has none of them."""
     from candidefit.photo.imaging import iter_video_frames
 
     video = Path(video)

@@ -1,8 +1,7 @@
 """The viewer page: one self-contained HTML file; :func:`page_data` is the JSON it embeds (the
 model's ``v̄``, triangles and the sparse columns of ``S`` and ``A``, so that the page computes
 Eq. 1 as the sliders move, and per frame ``s``, ``a``, the projection, the head rotation,
-``e_flip`` and the error).
-"""
+``e_flip`` and the error)."""
 
 from __future__ import annotations
 
@@ -60,8 +59,7 @@ def _frame_data(frame: ViewFrame, scale: float) -> dict[str, Any]:
 
 def page_data(scene: Scene, model: CandideModel) -> dict[str, Any]:
     """The JSON object the page embeds: ``title``, ``kind``, ``model``, ``image``, ``frame_images``,
-    ``image_size``, ``frames``, ``notes``, ``mesh_color``.
-    """
+    ``image_size``, ``frames``, ``notes``, ``mesh_color``."""
     bg = scene.background
     scale = 1.0 if bg is None else bg.scale
     size = None if scene.image_size is None else [round(scene.image_size[0] * scale),

@@ -1,7 +1,6 @@
 """What the viewer shows (:class:`Scene` of :class:`ViewFrame`), read from a ``fit -o`` result
 JSON or a ``track`` table (CSV or Parquet, long or short column names) by :func:`load_scene`.
-Unreadable rows are shown as far as they can be read and counted in one note.
-"""
+Unreadable rows are shown as far as they can be read and counted in one note."""
 
 from __future__ import annotations
 
@@ -38,8 +37,7 @@ class ViewFrame:
     """One shown state of the face (a photo's face or a video frame): ``shape``, ``animation`` (Eq. 1,
     NaN-free), the 3×4 ``projection`` to image pixels (None without a face or pose), the head's
     ``rotation`` (``R_FRONTAL`` without one), ``pose_deg``, ``e_flip``, ``error_px``, ``time_s``,
-    ``label`` and which of the scene's frame images is under it (``image``; None: the background).
-    """
+    ``label`` and which of the scene's frame images is under it (``image``; None: the background)."""
 
     shape: np.ndarray
     animation: np.ndarray
@@ -57,8 +55,7 @@ class ViewFrame:
 class Scene:
     """Everything a viewer page shows: ``title`` (printable), ``kind`` (``photo`` or ``track``),
     ``frames``, the ``image_size`` the projections map into, the ``background``, ``notes`` (why
-    something is missing) and a track's ``frame_images``.
-    """
+    something is missing) and a track's ``frame_images``."""
 
     title: str
     kind: str
@@ -133,8 +130,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     """The scene of face ``face`` of a ``fit -o`` result, a ``FitResult.to_dict`` JSON, or photo
     ``image`` of ``fit --json``'s output for several photos, shown over ``background`` (default: the
     file's ``image``). InputError for a file that is no candidefit result, a face or image out of
-    range (``param``), or a result of another model.
-    """
+    range (``param``), or a result of another model."""
     from candidefit.fit.result import FitResult
     from candidefit.util.jsonable import parse_json
 
@@ -210,8 +206,7 @@ _TRACK_COLUMNS = {"frame": "frame", "time_s": "time_s", "face_found": "face_foun
 
 def _column_indices(header: Sequence[str], model: CandideModel, path: Path) -> dict[str, int]:
     """The header's index of each quantity read (:data:`_TRACK_COLUMNS`; ``s{k}``, ``a{k}``), long or
-    short names (InputError naming the missing ones).
-    """
+    short names (InputError naming the missing ones)."""
     from candidefit.io.tables import check_columns, current_header, long_columns, short_column_names
 
     header = current_header(header)  # (an older short table's pose_R* names)
@@ -327,8 +322,7 @@ def _broken_rows_note(broken: Sequence[int], n_rows: int, where: str) -> str:
 def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
     """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
     ``background`` (default the manifest's ``video``). InputError for another format, missing
-    columns (a table of another model) or no frame rows.
-    """
+    columns (a table of another model) or no frame rows."""
     path = Path(path)
     parquet = path.suffix.lower() == ".parquet"
     header, body = _parquet_rows(path) if parquet else _csv_rows(path)
@@ -389,8 +383,7 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
 
 def read_background(path: str | Path) -> Background:
     """The photo at ``path`` (or a video's first frame) as a JPEG of at most
-    :data:`MAX_BACKGROUND_SIDE` pixels; InputError when it cannot be read or OpenCV is missing.
-    """
+    :data:`MAX_BACKGROUND_SIDE` pixels; InputError when it cannot be read or OpenCV is missing."""
     from candidefit.photo.imaging import iter_video_frames, read_image
 
     path = Path(path)
@@ -441,8 +434,7 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
                background: str | Path | None = None, image: int = 0) -> Scene:
     """The scene of a result JSON or a track table, by suffix (:data:`READERS`); ``face``, ``image``
     and ``background`` as for :func:`read_result` (a ``background`` given that cannot be read is an
-    error, a missing default a note).
-    """
+    error, a missing default a note)."""
     path = Path(path)
     reader = READERS.get(path.suffix.lower())
     if reader is None:

@@ -1,6 +1,5 @@
 """Serve one page on 127.0.0.1 until interrupted (``view --serve``); a ``Host`` other than the
-server's own is refused with 421 (DNS rebinding).
-"""
+server's own is refused with 421 (DNS rebinding)."""
 
 from __future__ import annotations
 
@@ -48,8 +47,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
 
 class PageServer:
     """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one);
-    InputError (``param='port'``) when the port cannot be used.
-    """
+    InputError (``param='port'``) when the port cannot be used."""
 
     def __init__(self, html: str, port: int = 0):
         handler = type("PageHandler", (_Handler,), {"page": html.encode("utf-8")})
@@ -96,8 +94,7 @@ class PageServer:
 def serve_page(html: str, port: int = 0, ready: Callable[[str], None] | None = None,
                stop: threading.Event | None = None) -> None:
     """Serve ``html`` on 127.0.0.1 until Ctrl-C (re-raised once the port is released) or ``stop`` is
-    set; ``ready(url)`` once it listens.
-    """
+    set; ``ready(url)`` once it listens."""
     with PageServer(html, port) as server:
         if ready is not None:
             ready(server.url)
