@@ -8,9 +8,9 @@ layer (sideways)::
 The top-level ``candidefit/__init__.py`` may import anything but ``cli``; nothing imports
 ``cli`` (only ``cli`` itself and the ``python -m candidefit`` entry point, ``candidefit/__main__.py``)
 and nothing imports ``devtools`` (the tools, which may import anything: ``cli_reference`` reads
-the ``cli`` app). Every import is read
-with :mod:`ast`: module-level, function-local and ``TYPE_CHECKING`` ones alike, relative ones
-resolved, and ``importlib.import_module("candidefit....")`` calls with a literal name.
+the ``cli`` app). Every import is read with :mod:`ast`: module-level, function-local and
+``TYPE_CHECKING`` ones alike, relative ones resolved, ``importlib.import_module("candidefit....")``
+calls with a literal name.
 
 Exit status 0 when every import goes downward or sideways (the layer order is printed), 1 with
 one ``file:line: A imports B`` line per violation."""
@@ -50,18 +50,12 @@ class Violation:
 
 
 def layer_of(module: str) -> str | None:
-    """The first component below ``candidefit`` of a dotted module name (``None`` for the
-    top-level package itself, or a module outside the package).
+    """The first component below ``candidefit`` of a dotted module name (None for the top-level
+    package itself, or a module outside the package).
 
-    Parameters
-    ----------
-    module : str
-        A dotted name such as ``candidefit.fit.solver``.
-
-    Returns
-    -------
-    str or None
-        ``"fit"`` for ``candidefit.fit.solver``; ``None`` for ``candidefit`` or ``numpy``."""
+    >>> layer_of("candidefit.fit.solver"), layer_of("candidefit"), layer_of("numpy")
+    ('fit', None, None)
+    """
     parts = module.split(".")
     if parts[0] != PACKAGE or len(parts) < 2:
         return None
@@ -69,19 +63,11 @@ def layer_of(module: str) -> str | None:
 
 
 def module_name(path: Path, package_dir: Path) -> str:
-    """The dotted module name of ``path``, a ``.py`` file under ``package_dir``.
+    """The dotted module name of ``path``, a ``.py`` file under the ``candidefit`` directory ``package_dir``.
 
-    Parameters
-    ----------
-    path : Path
-        The source file.
-    package_dir : Path
-        The ``candidefit`` directory.
-
-    Returns
-    -------
-    str
-        ``candidefit.fit`` for ``fit/__init__.py``, ``candidefit.fit.solver`` for ``fit/solver.py``."""
+    >>> module_name(Path("pkg/fit/__init__.py"), Path("pkg")), module_name(Path("pkg/fit/solver.py"), Path("pkg"))
+    ('candidefit.fit', 'candidefit.fit.solver')
+    """
     rel = path.relative_to(package_dir).with_suffix("")
     parts = [PACKAGE, *rel.parts]
     if parts[-1] == "__init__":
@@ -102,25 +88,13 @@ def _resolve(node: ast.ImportFrom, importer: str, is_package: bool) -> str:
 
 def imports_of(source: str, importer: str, is_package: bool = False,
                known_modules: frozenset[str] = frozenset()) -> Iterator[tuple[int, str]]:
-    """Every package module ``source`` imports, as ``(line, dotted name)`` pairs.
+    """Every module ``source`` (of module ``importer``, a package's ``__init__.py`` if ``is_package``)
+    imports, as ``(line, dotted name)``; with ``known_modules``, ``from candidefit import geometry``
+    yields ``candidefit.geometry`` (a module), ``from candidefit import InputError`` ``candidefit``.
 
-    Parameters
-    ----------
-    source : str
-        Python source.
-    importer : str
-        Its dotted module name (for relative imports).
-    is_package : bool
-        Whether it is a package's ``__init__.py``.
-    known_modules : frozenset of str
-        The package's modules: ``from candidefit import geometry`` yields ``candidefit.geometry``
-        (a module), ``from candidefit import InputError`` yields ``candidefit`` (a name of the
-        top-level package).
-
-    Yields
-    ------
-    tuple of (int, str)
-        Line number and the imported module, only modules of ``candidefit``."""
+    >>> list(imports_of("from .solver import x\\nimport numpy", "candidefit.fit.setup"))
+    [(1, 'candidefit.fit.solver'), (2, 'numpy')]
+    """
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -164,17 +138,8 @@ def _allowed(importer: str, imported: str, importer_rank: int) -> bool:
 
 
 def check(package_dir: str | Path) -> list[Violation]:
-    """Every import under ``package_dir`` against the layer order (:data:`LAYERS`).
-
-    Parameters
-    ----------
-    package_dir : str or Path
-        The ``candidefit`` package directory (the one holding ``__init__.py``).
-
-    Returns
-    -------
-    list of Violation
-        In file and line order; empty when every import goes downward or sideways."""
+    """The imports under the ``candidefit`` directory ``package_dir`` against the layer order
+    (:data:`LAYERS`), in file and line order; empty when every import goes downward or sideways."""
     package_dir = Path(package_dir)
     files = sorted(package_dir.rglob("*.py"))
     names = {f: module_name(f, package_dir) for f in files}
@@ -192,17 +157,8 @@ def check(package_dir: str | Path) -> list[Violation]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Print the layer order and return 0, or print each violation and return 1.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        ``[PACKAGE_DIR]``; default this installed package's directory.
-
-    Returns
-    -------
-    int
-        The exit status."""
+    """Print the layer order and return 0, or print each violation and return 1 (``argv``:
+    ``[PACKAGE_DIR]``, default this installed package's directory)."""
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) > 1 or (argv and argv[0].startswith("-")):
         print("usage: python -m candidefit.devtools.layers [PACKAGE_DIR]", file=sys.stderr)

@@ -104,27 +104,15 @@ def _summary(rows: list[dict]) -> dict:
 
 def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None, held: Sequence[str] = MUCT_CAMERAS,
                       progress: Callable[[int, int], None] | None = None) -> dict:
-    """The MUCT identity transfer (module docstring) over ``faces``.
+    """The MUCT identity transfer (module docstring) over ``faces`` (e.g. ``read_muct().faces``; the
+    shots with all five cameras, not mirrored, count), the cameras ``held`` out in turn, ``fitters``
+    default options (scheme ``muct68`` restricted per face), ``progress(done, total)`` after each shot.
 
-    Parameters
-    ----------
-    faces : sequence of MuctFace
-        E.g. ``read_muct().faces``; only the shots with all five cameras, not mirrored, count.
-    fitters : Fitters, optional
-        The Fitters of the fits (default options, scheme ``muct68`` restricted per face).
-    held : sequence of str
-        The cameras held out in turn.
-    progress : callable, optional
-        ``progress(done, total)`` after each shot.
-
-    Returns
-    -------
-    dict
-        ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
-        ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape
-        within a quarter of the gap between the mean shape and the free fit, and better than
-        the mean of four), ``icc`` (joint shapes of cameras a–d and single camera-a shapes over
-        a subject's sessions), ``shots``, ``left_out`` (views the joint fits left out)."""
+    Returns ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
+    ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape within a
+    quarter of the gap between the mean shape and the free fit, and better than the mean of four),
+    ``icc`` (joint shapes of cameras a–d and single camera-a shapes over a subject's sessions),
+    ``shots``, ``left_out`` (views the joint fits left out)."""
     fitters = fitters or Fitters()
     scheme = muct68()
     shots = _shots(faces)

@@ -145,11 +145,8 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
     (Eq. 1), ``pose`` as the node transform (None: model coordinates), a ``track``'s keyframes,
     ``extras`` in ``asset.extras.candidefit`` and ``view``, the photo's camera, as a second node.
 
-    Raises
-    ------
-    InputError
-        Parameters of the wrong length or not finite, keyframes that do not fit (naming the
-        argument), pygltflib not installed."""
+    Raises InputError: parameters of the wrong length or not finite, keyframes that do not fit (naming
+    the argument), pygltflib not installed."""
     lib = _pygltflib()
     s = _vector(shape, model.n_shape_units, "shape")
     a = _vector(animation, model.n_animation_units, "animation")
@@ -245,10 +242,7 @@ def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
     the head angles (``rotation_from_euler(...) @ R_HEAD.T``) and ``tx``/``ty``/``tz``; ``shape``
     default the median over the frames with a face.
 
-    Raises
-    ------
-    InputError
-        No rows, no frame with a face, or rows lacking a column (naming ``rows``)."""
+    Raises InputError: no rows, no frame with a face, or rows lacking a column (naming ``rows``)."""
     if not rows:
         raise InputError("the track has no frames", param="rows")
     anim_cols = [f"animation:{n}" for n in model.animation_unit_names]
@@ -338,10 +332,7 @@ def _target_position(target: Any) -> int:
 def read_glb(source: str | Path | bytes) -> GlbContent:
     """Read back a ``.glb`` of :func:`glb_bytes` (a file or its bytes; its first mesh, node and animation).
 
-    Raises
-    ------
-    InputError
-        Not a glTF binary of this kind (naming the file and what is missing)."""
+    Raises InputError: not a glTF binary of this kind (naming the file and what is missing)."""
     lib = _pygltflib()
     where = None if isinstance(source, bytes | bytearray) else Path(source)
     data = bytes(source) if where is None else read_regular_file(where, GLB_MAX_BYTES, "glTF")  # type: ignore[arg-type]

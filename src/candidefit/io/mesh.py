@@ -119,10 +119,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
     ``vertex_colors`` (N, 3|4; uint8 or floats 0..1) or else the texture coordinates ``uv`` (N, 2;
     origin bottom left) with a double-sided material of :data:`MATERIAL_COLOR`.
 
-    Raises
-    ------
-    InputError
-        Wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex."""
+    Raises InputError: wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex."""
     import trimesh
 
     v, t, c = _check_arrays(vertices, triangles, vertex_colors)
@@ -141,10 +138,7 @@ def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str
     """The lower-case mesh file type (``"obj"``): ``file_type`` (with or without a dot, any case)
     if given, else ``path``'s suffix.
 
-    Raises
-    ------
-    InputError
-        If the type is not one of :data:`MESH_FILE_TYPES` (naming ``path``).
+    Raises InputError: the type is not one of :data:`MESH_FILE_TYPES` (naming ``path``).
 
     >>> mesh_file_type("face.OBJ"), mesh_file_type(None, ".Ply")
     ('obj', 'ply')
@@ -168,10 +162,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     atomically (:func:`candidefit.util.atomic.write_file`); the arrays as :func:`to_trimesh`'s.
     Returns ``path``.
 
-    Raises
-    ------
-    InputError
-        Unknown file type (naming ``path``), bad arrays, or the file cannot be written."""
+    Raises InputError: unknown file type (naming ``path``), bad arrays, or the file cannot be written."""
     path = Path(path)
     ft = mesh_file_type(path, file_type)
     data = to_trimesh(vertices, triangles, vertex_colors, uv).export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
@@ -184,10 +175,7 @@ def read_mesh(path: str | Path):
     """Read a mesh file written by :func:`export_mesh` (or any file trimesh reads) as a
     :class:`trimesh.Trimesh`, the vertices in file order, unreferenced ones included.
 
-    Raises
-    ------
-    InputError
-        If the file is missing or trimesh cannot read it as a triangle mesh."""
+    Raises InputError: the file is missing or trimesh cannot read it as a triangle mesh."""
     import trimesh
 
     path = check_regular_file(path, None, "mesh")

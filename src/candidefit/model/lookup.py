@@ -45,10 +45,7 @@ def find_model(path: str | Path | None = None) -> Path:
     data directory (:func:`user_model_path`), ``../shared/candide3/candide3.wfm`` beside the
     repository, in that order; an explicit path or variable naming a missing file is an error.
 
-    Raises
-    ------
-    InputError
-        If no model is found; the message lists every place looked at and how to provide one."""
+    Raises InputError: no model is found; the message lists every place looked at and how to provide one."""
     places = model_search_path(path)
     for how, p in places:
         if p.is_file():
@@ -70,13 +67,8 @@ def load_model(path: str | Path | None = None) -> CandideModel:
     """Find (:func:`find_model`) and read (:func:`read_wfm`) the model; every call reads the file
     (about 6 ms, nothing cached): read it once and pass it on to fit many faces.
 
-    Raises
-    ------
-    InputError
-        No model found, or the file is not a valid ``.wfm`` (naming the file and line).
+    Raises InputError: no model found, or the file is not a valid ``.wfm`` (naming the file and line).
 
-    Examples
-    --------
     >>> model = load_model()
     >>> model.vertices.shape, model.triangles.shape
     ((113, 3), (184, 3))

@@ -288,10 +288,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
     """Parse the text of a CANDIDE ``.wfm`` file (bytes: UTF-8, else Latin-1; ``path`` is named
     by the errors and stored in the model).
 
-    Raises
-    ------
-    InputError
-        If the file is empty, binary, truncated, or has a malformed or inconsistent item."""
+    Raises InputError: the file is empty, binary, truncated, or has a malformed or inconsistent item."""
     where = "<string>" if path is None else path
     lines = _Lines(_decode(text, where), where)
     found: dict[str, Any] = {}
@@ -316,10 +313,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
 def read_wfm(path: str | Path) -> CandideModel:
     """Read a CANDIDE ``.wfm`` model file.
 
-    Raises
-    ------
-    InputError
-        If the file cannot be read or is malformed (the message names the file and line)."""
+    Raises InputError: the file cannot be read or is malformed (the message names the file and line)."""
     path = Path(path)
     return parse_wfm(_read_bytes(path), path)
 
@@ -354,10 +348,7 @@ def _format_units(M: np.ndarray, names, faps, header: str) -> list[str]:
 def format_wfm(model: CandideModel) -> str:
     """The text of a ``.wfm`` file for ``model`` (LF line ends, full float precision).
 
-    Raises
-    ------
-    ValueError
-        If a unit name or texture item could not be read back as written (empty name, line break)."""
+    Raises ValueError: a unit name or texture item could not be read back as written (empty name, line break)."""
     for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
         if "\n" in text or "\r" in text:
             raise ValueError(f"unit name or texture item with a line break: {text!r}")
