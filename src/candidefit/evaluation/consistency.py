@@ -16,9 +16,7 @@ __all__ = ["head_pose", "UnitMirror", "FitParams", "vertex_mirror_map", "mirror_
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
 
 
-# ------------------------------------------------------------------------------------------
-# Head pose of a fit
-# ------------------------------------------------------------------------------------------
+# --- Head pose of a fit ---------------------------------------------------------------------------
 
 def head_pose(result) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
@@ -29,9 +27,7 @@ def head_pose(result) -> tuple[float, float, float]:
     return pose.yaw, pose.pitch, pose.roll
 
 
-# ------------------------------------------------------------------------------------------
-# The model's left/right structure
-# ------------------------------------------------------------------------------------------
+# --- The model's left/right structure -------------------------------------------------------------
 
 def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     """The mirror partner of every vertex (the vertex at ``(−x, y, z)`` within ``tol``; among
@@ -174,9 +170,7 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
     return out[0], out[1]
 
 
-# ------------------------------------------------------------------------------------------
-# Per-fit parameters
-# ------------------------------------------------------------------------------------------
+# --- Per-fit parameters ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class FitParams:
@@ -196,9 +190,7 @@ class FitParams:
     mark: str = "n"
 
 
-# ------------------------------------------------------------------------------------------
-# Identity
-# ------------------------------------------------------------------------------------------
+# --- Identity -------------------------------------------------------------------------------------
 
 def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
     """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
@@ -260,9 +252,7 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
             "units": units, "subjects": int(np.unique(subj).size)}
 
 
-# ------------------------------------------------------------------------------------------
-# Rig
-# ------------------------------------------------------------------------------------------
+# --- Rig ------------------------------------------------------------------------------------------
 
 def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
     """Per camera pair (``a-b`` … ``a-e``), the yaw and pitch differences to camera ``reference``
@@ -292,9 +282,7 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
             "pitch_sd_deg": float(np.mean(ps)) if ps else None, "pairs": pairs}
 
 
-# ------------------------------------------------------------------------------------------
-# Mirror
-# ------------------------------------------------------------------------------------------
+# --- Mirror ---------------------------------------------------------------------------------------
 
 def _median(x):
     x = np.asarray(x, dtype=float)

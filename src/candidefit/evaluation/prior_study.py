@@ -132,9 +132,7 @@ def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequ
     return S
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running --------------------------------------------------------------------------------------
 
 class _StudyWorker:
     """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
@@ -221,9 +219,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
             "wall_time_s": time.perf_counter() - t0}
 
 
-# ------------------------------------------------------------------------------------------
-# Output
-# ------------------------------------------------------------------------------------------
+# --- Output ---------------------------------------------------------------------------------------
 
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""

@@ -56,9 +56,7 @@ def default_images_dir() -> Path:
     return shared_dir() / "images"
 
 
-# ------------------------------------------------------------------------------------------
-# Configuration
-# ------------------------------------------------------------------------------------------
+# --- Configuration --------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -216,9 +214,7 @@ def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
     return list(dict.fromkeys(out))
 
 
-# ------------------------------------------------------------------------------------------
-# Faces and records
-# ------------------------------------------------------------------------------------------
+# --- Faces and records ----------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
 class RealFace:
@@ -430,9 +426,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     return annotated + detected
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running --------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
     """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
@@ -568,9 +562,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     return EvaluationResult(config, records, summary, wall)
 
 
-# ------------------------------------------------------------------------------------------
-# Summaries
-# ------------------------------------------------------------------------------------------
+# --- Summaries ------------------------------------------------------------------------------------
 
 def _mean(x):
     return float(np.mean(x)) if len(x) else None

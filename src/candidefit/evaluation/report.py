@@ -99,9 +99,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     return out
 
 
-# ------------------------------------------------------------------------------------------
-# Plots
-# ------------------------------------------------------------------------------------------
+# --- Plots ----------------------------------------------------------------------------------------
 
 def _plt():
     import matplotlib
@@ -261,9 +259,7 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     return _save(fig, path)
 
 
-# ------------------------------------------------------------------------------------------
-# Files
-# ------------------------------------------------------------------------------------------
+# --- Files ----------------------------------------------------------------------------------------
 
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
@@ -406,9 +402,7 @@ def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
             atomic_write_text(out / "records.csv", records_csv(records))]
 
 
-# ------------------------------------------------------------------------------------------
-# MUCT (candidefit evaluate muct)
-# ------------------------------------------------------------------------------------------
+# --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
 
 def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """The MUCT tables by title: the paper's protocol beside the paper, all faces (distribution

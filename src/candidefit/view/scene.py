@@ -66,9 +66,7 @@ class Scene:
     frame_images: FrameImages | None = None
 
 
-# ----------------------------------------------------------------------------------------------
-# reading files
-# ----------------------------------------------------------------------------------------------
+# --- reading files --------------------------------------------------------------------------------
 
 def _read_text(path: Path, what: str) -> str:
     from candidefit.util.files import read_regular_file
