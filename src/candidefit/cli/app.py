@@ -97,21 +97,15 @@ def subsets(
     scheme = get_scheme(landmarks, m)
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full, M_I=scheme.pair_rows(m.A))
     s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full, M_I=scheme.pair_rows(m.S))
-    out: dict[str, Any] = {
-        "landmarks": scheme.name,
-        "feature_points": int(len(scheme.vertex_indices)),
-        "lambda_c": lc,
-        "correlation": "full" if full else "restricted",
-        "estimable_animation_units": len(a.estimable),
-        "estimable_shape_units": len(s.estimable),
-        "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
-        "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
-        # the names beside the counts above (kept as counts for existing readers)
-        "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
-        "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
-        "animation_subsets": a.subset_names(),
-        "shape_subsets": s.subset_names(),
-    }
+    out: dict[str, Any] = {"landmarks": scheme.name, "feature_points": int(len(scheme.vertex_indices)), "lambda_c": lc,
+                           "correlation": "full" if full else "restricted",
+                           "estimable_animation_units": len(a.estimable), "estimable_shape_units": len(s.estimable),
+                           "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
+                           "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
+                           # the names beside the counts above (kept as counts for existing readers)
+                           "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
+                           "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
+                           "animation_subsets": a.subset_names(), "shape_subsets": s.subset_names()}
     if json_out:
         _print_json(out)
         return

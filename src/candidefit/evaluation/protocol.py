@@ -581,25 +581,16 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
     mse = [r.mse_px2 for r in ok]
     flips = np.array([r.e_flip for r in ok], dtype=float)
     flipw = [r.e_flipw for r in ok]
-    d = {
-        "faces": len(recs),
-        "failed": len(recs) - len(ok),
-        "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
-        "mse_px2": _mean(mse),
-        "mse_px2_median": _median(mse),
-        "e_flip_mean": _mean(flips),
-        "e_flip_max": None if not ok else int(flips.max()),
-        "e_flip_trial_fraction": _mean(flips > 0),
-        "e_flipw_mean": _mean(flipw),
-        "e_flipw_max": _max(flipw),
-        "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
-        "estimated_animation_units": ok[0].estimated_animation_units if ok else None,
-        "estimated_shape_units": ok[0].estimated_shape_units if ok else None,
-        "shape_subsets": ok[0].shape_subsets if ok else None,
-        "animation_subsets": ok[0].animation_subsets if ok else None,
-        "time_ms_median": _median([r.time_ms for r in ok]),
-        "converged_fraction": _mean([bool(r.converged) for r in ok]),
-    }
+    first = ok[0] if ok else None
+    d = {"faces": len(recs), "failed": len(recs) - len(ok),
+         "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
+         "mse_px2": _mean(mse), "mse_px2_median": _median(mse), "e_flip_mean": _mean(flips),
+         "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": _mean(flips > 0),
+         "e_flipw_mean": _mean(flipw), "e_flipw_max": _max(flipw), "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
+         **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
+                                                 "animation_subsets")},
+         "time_ms_median": _median([r.time_ms for r in ok]),
+         "converged_fraction": _mean([bool(r.converged) for r in ok])}
     if synthetic:
         floor = [r.noise_floor for r in ok]
         d["noise_floor"] = _mean(floor)
