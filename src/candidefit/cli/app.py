@@ -30,14 +30,9 @@ from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.options import LambdaCOpt
 from candidefit.errors import CandidefitError, InputError
 
-app = typer.Typer(
-    name="candidefit",
-    help="Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    cls=HelpGroup,
-)
+app = typer.Typer(name="candidefit",
+                  help="Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces.",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, cls=HelpGroup)
 model_app = typer.Typer(help="Manage the CANDIDE-3 model file.", no_args_is_help=True, cls=HelpGroup)
 app.add_typer(model_app, name="model")
 
@@ -52,10 +47,8 @@ def _print_version(value: bool) -> None:
 
 
 @app.callback()
-def _options(
-    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                 help="Print the version and exit."),
-) -> None:
+def _options(version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                          help="Print the version and exit.")) -> None:
     """Fit the CANDIDE-3 face model (pose, 14 shape and 65 action parameters) to faces."""
 
 
@@ -102,25 +95,17 @@ def subsets(
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
     scheme = get_scheme(landmarks, m)
-    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full,
-                         M_I=scheme.pair_rows(m.A))
-    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full,
-                         M_I=scheme.pair_rows(m.S))
-    out: dict[str, Any] = {
-        "landmarks": scheme.name,
-        "feature_points": int(len(scheme.vertex_indices)),
-        "lambda_c": lc,
-        "correlation": "full" if full else "restricted",
-        "estimable_animation_units": len(a.estimable),
-        "estimable_shape_units": len(s.estimable),
-        "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
-        "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
-        # the names beside the counts above (kept as counts for existing readers)
-        "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
-        "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
-        "animation_subsets": a.subset_names(),
-        "shape_subsets": s.subset_names(),
-    }
+    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full, M_I=scheme.pair_rows(m.A))
+    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full, M_I=scheme.pair_rows(m.S))
+    out: dict[str, Any] = {"landmarks": scheme.name, "feature_points": int(len(scheme.vertex_indices)), "lambda_c": lc,
+                           "correlation": "full" if full else "restricted",
+                           "estimable_animation_units": len(a.estimable), "estimable_shape_units": len(s.estimable),
+                           "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
+                           "non_estimable_shape_units": [m.shape_unit_names[i] for i in s.non_estimable],
+                           # the names beside the counts above (kept as counts for existing readers)
+                           "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
+                           "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
+                           "animation_subsets": a.subset_names(), "shape_subsets": s.subset_names()}
     if json_out:
         _print_json(out)
         return
@@ -168,8 +153,7 @@ def model_install(
 
     \b
     candidefit model install FILE
-    candidefit model install --model FILE
-    """
+    candidefit model install --model FILE"""
     from candidefit.model.lookup import install_model
 
     if file is not None and model is not None and file != model:

@@ -15,8 +15,7 @@ from candidefit.util.paths import output_folder, shown_path
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "flag_names", "cli_message", "error_line", "warning_line",
            "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
-           "output_kept_only_if_written", "capped_to_cpus",
-           "note_cold_kernels", "interruptible", "printable"]
+           "output_kept_only_if_written", "capped_to_cpus", "note_cold_kernels", "interruptible", "printable"]
 
 #: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
 #: in when the help is shown (no NumPy import at start-up).
@@ -25,8 +24,7 @@ SCHEMES = "{schemes}"
 #: The plain metavar of each of Typer's type labels (``<float>``, ``<int range>``) in ``--help``.
 _METAVARS = {"float": "FLOAT", "int": "INT", "str": "TEXT", "path": "PATH", "file": "FILE", "dir": "DIR"}
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' "
-                        "finds).")
+ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' finds).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 #: What ``str.splitlines`` breaks a line at, and the other control characters (C0, DEL, C1).
@@ -245,8 +243,7 @@ class ProgressBar:
 
     On a stderr that is not a terminal: plain lines (``LABEL: 40/200 (20%), 0:01:10 elapsed``) at
     each further 10% or after :attr:`PLAIN_EVERY_S`, never sooner than :attr:`PLAIN_MIN_S` after
-    the previous one, and a last one at the end if any was printed.
-    """
+    the previous one, and a last one at the end if any was printed."""
 
     PLAIN_EVERY_S = 30.0  #: plain lines: at most this long between two (seconds)
     PLAIN_MIN_S = 10.0  #: plain lines: at least this long between two, and before the first

@@ -5,8 +5,7 @@ Each prints its tables (or, with ``--json``, one JSON object on stdout), shows a
 stderr and with ``-o DIR`` (checked before the run) writes its report, plots and data. The old
 spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line naming
 the new one. ``--jobs`` above the usable CPUs is capped with one warning line; Ctrl-C exits with
-130, SIGTERM with 143 (the workers are ended).
-"""
+130, SIGTERM with 143 (the workers are ended)."""
 
 from __future__ import annotations
 
@@ -88,36 +87,37 @@ def _data_set(name: str):
     return decorate
 
 
-def _prepare(output: Path | None, model: Path | None, jobs: int):
+def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True):
     """Before the run: refuse an ``-o`` that cannot take the report (a file, an unwritable folder, no
-    matplotlib), load the model, cap ``--jobs`` to the usable CPUs."""
+    matplotlib when it has ``plots``), load the model, cap ``--jobs`` to the usable CPUs."""
     from importlib.util import find_spec
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
 
     if output is not None:
-        if find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
+        if plots and find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
             raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
         check_output_dir(output)
     return load_model(model), capped_to_cpus(jobs, "--jobs")
 
 
-def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show) -> None:
-    """The run of every data set: ``run(progress)`` under a progress bar, ``write(result, output,
-    command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``, or with ``--json``
-    the one JSON object ``summary(result)``."""
+def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show, progress: bool = True) -> None:
+    """The run of every data set: ``run(bar)`` under a progress bar (a silent one without ``progress``),
+    ``write(result, output, command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``,
+    or with ``--json`` the one JSON object ``summary(result)``."""
     from candidefit.util.jsonable import to_jsonable
+    from candidefit.util.paths import shown_path
 
     note_cold_kernels()
-    bar = ProgressBar(label, eta=True, transient=True)
+    bar = ProgressBar(label, eta=True, transient=True, enabled=progress)
     bar(0, None)  # drawn from the start
     with bar:
         result = run(bar)
     if output is not None:
         written = write(result, output, _command_line())
         if not json_out:
-            stderr_line(f"wrote {len(written)} files to {output}")
+            stderr_line(shown_path(f"wrote {len(written)} files to {output}"))
     if json_out:
         print_json(to_jsonable(summary(result)))
     else:
@@ -176,16 +176,14 @@ def synthetic(
 
 
 @_data_set("real")
-def real(
-    images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
-                                       "where there are (default ../shared/images)."),
-    no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
-    detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
-                                 "mediapipe."),
-    lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
-    no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
-    json_out: bool = JsonOpt, model: Path | None = ModelOpt,
-):
+def real(images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
+                                            "where there are (default ../shared/images)."),
+         no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
+         detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
+                                      "mediapipe."),
+         lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
+         no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
+         json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """Photos: their .pts annotations and the faces dlib detects."""
     if detector != "dlib":
         from candidefit.evaluation.protocol import EvaluationConfig
@@ -251,14 +249,14 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
 
 
 @_data_set("semantics")
-def semantics(
-    faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
-    output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
-):
+def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
+              output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """The units against their landmark correlates on MUCT and the videos, and the blinks."""
-    from candidefit.cli.semantics import evaluate_semantics
+    from candidefit.evaluation.semantics import run_semantics, semantics_table, write_semantics
 
-    evaluate_semantics(faces, output, json_out, model, _command_line())
+    m = _prepare(output, model, plots=False)[0]
+    _run("evaluate semantics", lambda bar: run_semantics(m, faces, warn=warning_line), write_semantics, output,
+         json_out, lambda s: s, lambda s: typer.echo(semantics_table(s), nl=False), progress=False)
 
 
 def _print_aflw(summary: dict) -> None:
@@ -328,5 +326,4 @@ def _compare_detectors(images: Path, model, detector: str, json_out: bool) -> No
             for r in out["rows"]]
     headers = ["image", "detector", "faces", "detection s", "landmarks s", "fit s", "landmark error / IOD (points)",
                "rmse px", "e_flip"]
-    console().print(table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)",
-                                    headers, rows))
+    console().print(table(f"{images}: photos through {', '.join(out['detectors'])} (DLT-S-lambda)", headers, rows))

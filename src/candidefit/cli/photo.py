@@ -5,8 +5,7 @@ is one line ``candidefit: error: FILE: message`` on stderr, and the other inputs
 (inputs of the same file stem get distinct output names: ``x``, ``x-2``, with a warning line).
 Exit status: 0 every input done, 1 some failed, 2 nothing done (or a bad option), 130/143
 interrupted (``track`` keeps a video's frames done as ``NAME_track.partial``). ``--json`` prints
-one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) for several.
-"""
+one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) for several."""
 
 from __future__ import annotations
 
@@ -159,8 +158,7 @@ def fit(
 
     \b
     candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
-    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]
-    """
+    candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]"""
     from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import FaceSearch
 
@@ -300,8 +298,7 @@ class _PhotoJob(_Tally):
         if self.out_dir is not None:
             o = entry["outputs"]
             stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
-                                                                 o["overlay"],
-                                                                 o["json"]] if p))
+                                                                o["overlay"], o["json"]] if p))
 
 
 def _frame_bar() -> ProgressBar:
@@ -494,8 +491,7 @@ def find_demo_images() -> Path:
         candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
     from candidefit.util.paths import shared_dir
 
-    candidates += [shared_dir() / "images",
-                   Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):
             return c

@@ -1,7 +1,6 @@
 """Consistency measures from the structure of MUCT (no ground truth): identity (ICC over subjects),
 rig (the cameras' yaw and pitch differences) and mirror (a mirrored image gives the mirrored fit),
-from the :class:`FitParams` rows of the MUCT evaluation.
-"""
+from the :class:`FitParams` rows of the MUCT evaluation."""
 
 from __future__ import annotations
 
@@ -11,46 +10,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = [
-    "head_pose",
-    "UnitMirror",
-    "FitParams",
-    "vertex_mirror_map",
-    "mirror_unit_pairs",
-    "mirror_parameters",
-    "side_key",
-    "intraclass_correlation",
-    "identity_consistency",
-    "rig_consistency",
-    "mirror_consistency",
-]
+__all__ = ["head_pose", "UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
+           "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency", "mirror_consistency"]
 
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
 
 
-# ------------------------------------------------------------------------------------------
-# Head pose of a fit
-# ------------------------------------------------------------------------------------------
+# --- Head pose of a fit ---------------------------------------------------------------------------
 
 def head_pose(result) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
-    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose.
-    """
+    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose."""
     pose = result.pose
     if pose is None:
         return (float("nan"),) * 3
     return pose.yaw, pose.pitch, pose.roll
 
 
-# ------------------------------------------------------------------------------------------
-# The model's left/right structure
-# ------------------------------------------------------------------------------------------
+# --- The model's left/right structure -------------------------------------------------------------
 
 def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     """The mirror partner of every vertex (the vertex at ``(−x, y, z)`` within ``tol``; among
     coincident ones, the one whose neighbours mirror the vertex's): ``m[i]``, ``i`` on the midline,
-    −1 where none.
-    """
+    −1 where none."""
     v = np.asarray(model.vertices, dtype=float)
     T = np.asarray(model.triangles)
     neighbours: list[set[int]] = [set() for _ in range(len(v))]
@@ -88,8 +70,7 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
 @dataclass(frozen=True)
 class UnitMirror:
     """How the mirror image acts on the parameters, ``p′[partner[j]] = sign[j]·p[j]``: the partner
-    units, their signs (−1 for a unit whose mirror is its negative) and the pairs by name.
-    """
+    units, their signs (−1 for a unit whose mirror is its negative) and the pairs by name."""
 
     shape_partner: tuple[int, ...]
     shape_sign: tuple[float, ...]
@@ -163,8 +144,7 @@ def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol
 def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
     """The left/right pairing of the shape and animation units: each unit's mirrored displacement
     field (:func:`vertex_mirror_map`) equals (up to ``rtol``, or negated) its partner's; a unit that
-    moves no vertex is paired by name. ValueError if the model is not left-right symmetric.
-    """
+    moves no vertex is paired by name. ValueError if the model is not left-right symmetric."""
     vmap = vertex_mirror_map(model)
     out = {}
     for what, units, names in (("shape", model.S, model.shape_unit_names),
@@ -173,8 +153,7 @@ def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
         lost = [names[j] for j, k in enumerate(partner) if k < 0]
         if lost:
             raise ValueError(f"{what} unit(s) without a mirror partner: {', '.join(lost)}")
-        out[what] = (tuple(partner), tuple(sign),
-                     tuple((names[j], names[k]) for j, k in enumerate(partner) if j < k))
+        out[what] = (tuple(partner), tuple(sign), tuple((names[j], names[k]) for j, k in enumerate(partner) if j < k))
     return UnitMirror(out["shape"][0], out["shape"][1], out["animation"][0], out["animation"][1],
                       out["shape"][2], out["animation"][2])
 
@@ -191,15 +170,12 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
     return out[0], out[1]
 
 
-# ------------------------------------------------------------------------------------------
-# Per-fit parameters
-# ------------------------------------------------------------------------------------------
+# --- Per-fit parameters ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class FitParams:
     """One fit of one MUCT face as the measures need it: ``shape``/``animation`` NaN where not
-    estimated, the pose (degrees) NaN when none; ``mark``: the shot letter of its name.
-    """
+    estimated, the pose (degrees) NaN when none; ``mark``: the shot letter of its name."""
 
     variant: str
     subject: int
@@ -214,16 +190,13 @@ class FitParams:
     mark: str = "n"
 
 
-# ------------------------------------------------------------------------------------------
-# Identity
-# ------------------------------------------------------------------------------------------
+# --- Identity -------------------------------------------------------------------------------------
 
 def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
     """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
     unequal groups: ``σ_w² = MS_w``, ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N −
     Σn_g²/N)/(G − 1)``); ``(None, None)`` with fewer than 2 groups of 2 or no variance, ``σ_w/σ_b``
-    inf when ``σ_b = 0 < σ_w``.
-    """
+    inf when ``σ_b = 0 < σ_w``."""
     x = np.asarray(values, dtype=float)
     g = np.asarray(groups)
     ok = np.isfinite(x)
@@ -255,16 +228,14 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
                          mirror: UnitMirror | None = None) -> dict:
     """Per shape unit, the ICC over subjects and ``σ_w/σ_b`` (every face of a subject; mirrored
     faces mirrored back when ``mirror`` is given): ``icc_mean``, ``within_over_between_median``,
-    ``units`` ({name: {"icc", "within_over_between", "faces"}}), ``subjects``.
-    """
+    ``units`` ({name: {"icc", "within_over_between", "faces"}}), ``subjects``."""
     if not rows:
         return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
     S = np.array([r.shape for r in rows], dtype=float)
     if mirror is not None:
         flip = np.array([r.mirrored for r in rows])
         if flip.any():
-            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))),
-                                        mirror)[0]
+            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
     subj = np.array([r.subject for r in rows])
     units = {}
     iccs: list[float] = []
@@ -281,15 +252,12 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
             "units": units, "subjects": int(np.unique(subj).size)}
 
 
-# ------------------------------------------------------------------------------------------
-# Rig
-# ------------------------------------------------------------------------------------------
+# --- Rig ------------------------------------------------------------------------------------------
 
 def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
     """Per camera pair (``a-b`` … ``a-e``), the yaw and pitch differences to camera ``reference``
     over the non-mirrored shots and their SD across shots: ``yaw_sd_deg``, ``pitch_sd_deg`` (means
-    over the pairs) and ``pairs``.
-    """
+    over the pairs) and ``pairs``."""
     shots: dict[tuple, dict[str, FitParams]] = {}
     for r in rows:
         if not r.mirrored:
@@ -304,22 +272,17 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
                 pitches.append(s[c].pitch - s[reference].pitch)
         dy, dp = np.array(yaws, float), np.array(pitches, float)
         dy, dp = dy[np.isfinite(dy)], dp[np.isfinite(dp)]
-        pairs[f"{reference}-{c}"] = {
-            "shots": int(dy.size),
-            "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
-            "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
-            "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
-            "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None,
-        }
+        pairs[f"{reference}-{c}"] = {"shots": int(dy.size), "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
+                                     "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
+                                     "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
+                                     "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None}
     ys = [p["yaw_diff_sd_deg"] for p in pairs.values() if p["yaw_diff_sd_deg"] is not None]
     ps = [p["pitch_diff_sd_deg"] for p in pairs.values() if p["pitch_diff_sd_deg"] is not None]
     return {"yaw_sd_deg": float(np.mean(ys)) if ys else None,
             "pitch_sd_deg": float(np.mean(ps)) if ps else None, "pairs": pairs}
 
 
-# ------------------------------------------------------------------------------------------
-# Mirror
-# ------------------------------------------------------------------------------------------
+# --- Mirror ---------------------------------------------------------------------------------------
 
 def _median(x):
     x = np.asarray(x, dtype=float)
@@ -327,12 +290,10 @@ def _median(x):
     return float(np.median(x)) if x.size else None
 
 
-def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None,
-                       d_animation=None) -> dict:
+def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=None, d_animation=None) -> dict:
     """How far a mirrored face's fit is from the mirrored fit: per pair of copies ``|yaw + yaw′|``,
     ``|roll + roll′|``, ``|pitch − pitch′|`` (degrees) and the RMS of ``(mirror(p) − p′)·d_j`` over
-    the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too).
-    """
+    the units both estimate; returns ``faces`` and the medians (``yaw_deg_p90`` too)."""
     by: dict[tuple, dict[bool, FitParams]] = {}
     for r in rows:
         by.setdefault((r.subject, r.session, r.mark, r.camera), {})[r.mirrored] = r
@@ -358,11 +319,8 @@ def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=No
         return np.where(n > 0, np.sqrt(s / np.maximum(n, 1)), np.nan)
 
     finite_yaw = yaw[np.isfinite(yaw)]
-    return {"faces": len(both),
-            "yaw_deg_median": _median(yaw),
+    return {"faces": len(both), "yaw_deg_median": _median(yaw),
             "yaw_deg_p90": float(np.percentile(finite_yaw, 90)) if finite_yaw.size else None,
             "yaw_within_1deg_fraction": float(np.mean(finite_yaw <= 1.0)) if finite_yaw.size else None,
-            "roll_deg_median": _median(roll),
-            "pitch_deg_median": _median(pitch),
-            "shape_rms_median": _median(rms(Sm, S1, ds)),
-            "animation_rms_median": _median(rms(Am, A1, da))}
+            "roll_deg_median": _median(roll), "pitch_deg_median": _median(pitch),
+            "shape_rms_median": _median(rms(Sm, S1, ds)), "animation_rms_median": _median(rms(Am, A1, da))}

@@ -1,7 +1,6 @@
 """The prior study: every prior of :data:`candidefit.fit.prior.PRIORS` over a ``λ_t`` sweep with
 DLT-S-λ (and :data:`CONTINUATIONS`, :data:`SHAPE_RIDGE`), beside A6-WP and DLT, on MUCT and synthetic
-faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md).
-"""
+faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/research/code_notes.md)."""
 
 from __future__ import annotations
 
@@ -17,12 +16,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.synthetic import (
-    SyntheticConfig,
-    SyntheticGenerator,
-    face_seeds,
-    max_displacement,
-)
+from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
@@ -32,28 +26,13 @@ from candidefit.util.atomic import atomic_write_text
 from candidefit.util.jsonable import to_jsonable
 from candidefit.util.workers import check_jobs, map_in_workers
 
-__all__ = [
-    "StudyConfig",
-    "PRIOR_SWEEPS",
-    "CONTINUATIONS",
-    "SHAPE_RIDGE",
-    "SHAPE_RIDGE_SETTING",
-    "REFERENCES",
-    "study_configs",
-    "identity_spread",
-    "identity_icc",
-    "run_prior_study",
-    "study_table",
-    "write_prior_study",
-]
+__all__ = ["StudyConfig", "PRIOR_SWEEPS", "CONTINUATIONS", "SHAPE_RIDGE", "SHAPE_RIDGE_SETTING", "REFERENCES",
+           "study_configs", "identity_spread", "identity_icc", "run_prior_study", "study_table", "write_prior_study"]
 
 #: The λ_t sweep of each prior (FitOptions.prior, λ_t values).
-PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {
-    "normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
-    "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0),
-    "area-normals": (3.0, 10.0),
-    "turn-hinge": (100.0, 300.0),
-}
+PRIOR_SWEEPS: dict[str, tuple[float, ...]] = {"normals": (1.0, 3.0, 5.0, 10.0, 20.0, 30.0),
+                                              "normals-hinge": (2.0, 3.0, 5.0, 7.0, 10.0), "area-normals": (3.0, 10.0),
+                                              "turn-hinge": (100.0, 300.0)}
 #: λ_t continuations (prior, start λ_t, lambda_floor).
 CONTINUATIONS: tuple[tuple[str, float, float], ...] = (("normals", 30.0, 3.0),)
 #: The shape ridge (Experiment.lambda_s): (prior, λ_t, β, λ_s); the row with λ_s = 1500 is
@@ -114,8 +93,7 @@ def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[Stud
 def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
     """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))`` of the ``shapes`` (F, 14) by
     ``subjects``, each unit times ``scale`` if given: 0 when a subject's images give one shape, 1
-    when they vary as much as the subjects do, NaN with fewer than two subjects.
-    """
+    when they vary as much as the subjects do, NaN with fewer than two subjects."""
     S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
     subj = np.asarray(subjects)
     names = sorted(set(subj.tolist()))
@@ -154,16 +132,13 @@ def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequ
     return S
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running --------------------------------------------------------------------------------------
 
 class _StudyWorker:
     """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
     Fitters, the two schemes and the three sets of faces."""
 
-    def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path,
-                 n_frontal: int):
+    def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
         from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
 
         self.model = model
@@ -205,32 +180,25 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     shapes = _unmirrored_shapes(np.array([r.parameters.s for r in cams]), [f.info.mirrored for f in d.cameras],
                                 model.shape_unit_names)
     subjects = [f.info.subject for f in d.cameras]
-    return {
-        **asdict(config),
-        "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
-        "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
-        "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
-        "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
-        "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
-        "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
-        "identity_spread": identity_spread(shapes, subjects, ds),
-        "identity_icc": identity_icc(shapes, subjects),
-        "synthetic_mse": float(np.mean(smse)),
-        "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
-        "vertex_mse": float(np.mean(vmse)),
-        "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
-        "wall_s": time.perf_counter() - t0,
-    }
+    return {**asdict(config), "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
+            "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
+            "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
+            "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
+            "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
+            "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
+            "identity_spread": identity_spread(shapes, subjects, ds), "identity_icc": identity_icc(shapes, subjects),
+            "synthetic_mse": float(np.mean(smse)), "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
+            "vertex_mse": float(np.mean(vmse)),
+            "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
+            "wall_s": time.perf_counter() - t0}
 
 
 def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyConfig] | None = None,
                     subject_step: int = 8, trials: int = 100, seed: int = 0, jobs: int = 1,
-                    muct_path=None, progress: Callable[[int, int], None] | None = None,
-                    frontal: int = 104) -> dict:
+                    muct_path=None, progress: Callable[[int, int], None] | None = None, frontal: int = 104) -> dict:
     """Run every configuration (default :func:`study_configs`) on the three sets of faces, ``jobs``
     configurations at a time: ``rows`` (the measures per configuration, with
-    ``frontal_below_a6_wp``), the set sizes and the settings.
-    """
+    ``frontal_below_a6_wp``), the set sizes and the settings."""
     jobs = check_jobs(jobs)
     if subject_step < 1 or trials < 1:
         raise InputError("subject_step and trials must be at least 1")
@@ -251,9 +219,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
             "wall_time_s": time.perf_counter() - t0}
 
 
-# ------------------------------------------------------------------------------------------
-# Output
-# ------------------------------------------------------------------------------------------
+# --- Output ---------------------------------------------------------------------------------------
 
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""
@@ -264,16 +230,14 @@ def study_table(study: dict) -> str:
         below = "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%"
         lines.append(f"| {r['label']} | {r['frontal_mse']:.2f} | {below} | {100 * r['frontal_fold_free']:.1f}% "
                      f"| {100 * r['cameras_fold_free']:.2f}% | {r['identity_spread']:.3f} "
-                     f"| {r['identity_icc']:.3f} "
-                     f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
+                     f"| {r['identity_icc']:.3f} " f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
                      f"| {r['time_ms_median']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
 def _special(row: dict) -> bool:
     """A row off a prior's plain λ_t sweep: a continuation, a shape ridge or a set hinge weight."""
-    return (row["lambda_floor"] is not None or bool(row.get("lambda_s"))
-            or row.get("prior_hinge_weight") is not None)
+    return (row["lambda_floor"] is not None or bool(row.get("lambda_s")) or row.get("prior_hinge_weight") is not None)
 
 
 def _plot(study: dict, path: Path) -> None:
@@ -317,8 +281,7 @@ def _plot(study: dict, path: Path) -> None:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0].legend(title="prior (labels: λ_t)")
-    fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and "
-                 "identity consistency")
+    fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and identity consistency")
     fig.tight_layout()
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=110)

@@ -1,7 +1,6 @@
 """The evaluation: every variant of the paper on synthetic, real and MUCT faces, one
 :class:`FitRecord` per face and :class:`FitConfig` (a failed fit recorded, never dropped), summarised
-by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics).
-"""
+by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_notes.md defines the metrics)."""
 
 from __future__ import annotations
 
@@ -33,26 +32,9 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
-__all__ = [
-    "VARIANTS",
-    "LAMBDA_T_SWEEP",
-    "LAMBDA_C_SWEEP",
-    "NOISE_SWEEP",
-    "FitConfig",
-    "FitRecord",
-    "EvaluationConfig",
-    "EvaluationResult",
-    "RealFace",
-    "real_faces",
-    "fit_configs",
-    "checked_variants",
-    "evaluate_face",
-    "run_evaluation",
-    "summarise",
-    "estimable_counts",
-    "default_images_dir",
-    "REAL_GROUPS",
-]
+__all__ = ["VARIANTS", "LAMBDA_T_SWEEP", "LAMBDA_C_SWEEP", "NOISE_SWEEP", "FitConfig", "FitRecord", "EvaluationConfig",
+           "EvaluationResult", "RealFace", "real_faces", "fit_configs", "checked_variants", "evaluate_face",
+           "run_evaluation", "summarise", "estimable_counts", "default_images_dir", "REAL_GROUPS"]
 
 #: The paper's variants, in the issue's order.
 VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
@@ -74,9 +56,7 @@ def default_images_dir() -> Path:
     return shared_dir() / "images"
 
 
-# ------------------------------------------------------------------------------------------
-# Configuration
-# ------------------------------------------------------------------------------------------
+# --- Configuration --------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -105,8 +85,7 @@ class EvaluationConfig:
     table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
     :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
     :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
-    ``frontal``) and ``faces`` (the first N) for MUCT data.
-    """
+    ``frontal``) and ``faces`` (the first N) for MUCT data."""
 
     data: str = "synthetic"
     trials: int = 200
@@ -155,8 +134,7 @@ class EvaluationConfig:
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
         return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
-                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c),
-                       noise_px=float(self.noise_px))
+                       lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:
         """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
@@ -192,8 +170,7 @@ class EvaluationConfig:
             raise InputError(f"muct: {exc.message}", muct, param="muct") from None
         # the options shared with the other data kinds (λ_t, λ_c, jobs, variants) are checked as usual
         checked = replace(self, data="synthetic", landmarks="ibug68", muct=None, images=None).validated()
-        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False,
-                       images=None)
+        return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
@@ -237,9 +214,7 @@ def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
     return list(dict.fromkeys(out))
 
 
-# ------------------------------------------------------------------------------------------
-# Faces and records
-# ------------------------------------------------------------------------------------------
+# --- Faces and records ----------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
 class RealFace:
@@ -307,8 +282,7 @@ def _params_of(res) -> dict:
     shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
     anim = np.full(p.a.size, np.nan)
     anim[list(p.estimated_animation)] = p.a[list(p.estimated_animation)]
-    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()),
-            "animation": tuple(anim.tolist())}
+    return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()), "animation": tuple(anim.tolist())}
 
 
 def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
@@ -415,8 +389,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
     photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
     dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
-    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo.
-    """
+    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo."""
     import warnings
 
     from candidefit.io.landmarks import read_landmarks
@@ -453,14 +426,11 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
     return annotated + detected
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running --------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
     """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
-    at their first face); ``warmed``: its first face was fitted once untimed.
-    """
+    at their first face); ``warmed``: its first face was fitted once untimed."""
 
     def __init__(self, model: CandideModel):
         self.model = model
@@ -491,12 +461,7 @@ def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
     """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
     of the data: the file, the skipped rows and the paper-protocol faces among those run."""
-    from candidefit.evaluation.muct_data import (
-        MUCT_IMAGE_SIZE,
-        paper_protocol_faces,
-        read_muct,
-        select_faces,
-    )
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, paper_protocol_faces, read_muct, select_faces
 
     min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
     data = read_muct(config.muct, scheme, min_pairs=min_pairs, warn=warn)
@@ -545,8 +510,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
     """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
     group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
-    ``summary["warnings"]`` either way).
-    """
+    ``summary["warnings"]`` either way)."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -598,9 +562,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     return EvaluationResult(config, records, summary, wall)
 
 
-# ------------------------------------------------------------------------------------------
-# Summaries
-# ------------------------------------------------------------------------------------------
+# --- Summaries ------------------------------------------------------------------------------------
 
 def _mean(x):
     return float(np.mean(x)) if len(x) else None
@@ -619,25 +581,16 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
     mse = [r.mse_px2 for r in ok]
     flips = np.array([r.e_flip for r in ok], dtype=float)
     flipw = [r.e_flipw for r in ok]
-    d = {
-        "faces": len(recs),
-        "failed": len(recs) - len(ok),
-        "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
-        "mse_px2": _mean(mse),
-        "mse_px2_median": _median(mse),
-        "e_flip_mean": _mean(flips),
-        "e_flip_max": None if not ok else int(flips.max()),
-        "e_flip_trial_fraction": _mean(flips > 0),
-        "e_flipw_mean": _mean(flipw),
-        "e_flipw_max": _max(flipw),
-        "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
-        "estimated_animation_units": ok[0].estimated_animation_units if ok else None,
-        "estimated_shape_units": ok[0].estimated_shape_units if ok else None,
-        "shape_subsets": ok[0].shape_subsets if ok else None,
-        "animation_subsets": ok[0].animation_subsets if ok else None,
-        "time_ms_median": _median([r.time_ms for r in ok]),
-        "converged_fraction": _mean([bool(r.converged) for r in ok]),
-    }
+    first = ok[0] if ok else None
+    d = {"faces": len(recs), "failed": len(recs) - len(ok),
+         "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
+         "mse_px2": _mean(mse), "mse_px2_median": _median(mse), "e_flip_mean": _mean(flips),
+         "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": _mean(flips > 0),
+         "e_flipw_mean": _mean(flipw), "e_flipw_max": _max(flipw), "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
+         **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
+                                                 "animation_subsets")},
+         "time_ms_median": _median([r.time_ms for r in ok]),
+         "converged_fraction": _mean([bool(r.converged) for r in ok])}
     if synthetic:
         floor = [r.noise_floor for r in ok]
         d["noise_floor"] = _mean(floor)
@@ -656,8 +609,7 @@ def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
     out = {}
     for name in schemes:
         setup = prepare(model, get_scheme(name, model), FitOptions(method="DLT-S-lambda", lambda_c=lambda_c))
-        out[name] = {"pairs": int(setup.vertex_indices.size),
-                     "animation_units": len(setup.animation_split.estimable),
+        out[name] = {"pairs": int(setup.vertex_indices.size), "animation_units": len(setup.animation_split.estimable),
                      "shape_units": len(setup.shape_split.estimable),
                      "animation_subsets": len(setup.animation_split.subsets),
                      "shape_subsets": len(setup.shape_split.subsets)}
@@ -707,24 +659,12 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
     and ``comparison`` over all faces, on real data also per group in ``groups``."""
     synthetic = config.data == "synthetic"
     block = _block(records, config)
-    out = {
-        "data": config.data,
-        "trials": len({r.face for r in records}),
-        "seed": config.seed,
-        "landmarks": config.landmarks,
-        "noise_px": config.noise_px if synthetic else None,
-        "lambda_t": config.lambda_t,
-        "lambda_c": config.lambda_c,
-        "jobs": config.jobs,
-        "config": config.to_dict(),
-        "faces": block["faces"],
-        "variants": block["variants"],
-        "failed": int(sum(not r.ok for r in records)),
-        "fits": len(records),
-        "estimable": estimable_counts(model, lambda_c=config.lambda_c),
-        "sweeps": block["sweeps"],
-        "comparison": block["comparison"],
-    }
+    out = {"data": config.data, "trials": len({r.face for r in records}), "seed": config.seed,
+           "landmarks": config.landmarks, "noise_px": config.noise_px if synthetic else None,
+           "lambda_t": config.lambda_t, "lambda_c": config.lambda_c, "jobs": config.jobs, "config": config.to_dict(),
+           "faces": block["faces"], "variants": block["variants"], "failed": int(sum(not r.ok for r in records)),
+           "fits": len(records), "estimable": estimable_counts(model, lambda_c=config.lambda_c),
+           "sweeps": block["sweeps"], "comparison": block["comparison"]}
     if not synthetic:
         present = [g for g in REAL_GROUPS if any(r.group == g for r in records)]
         present += sorted({r.group for r in records} - set(present))

@@ -1,8 +1,7 @@
 """The Markdown report, tables and PNG plots of ``candidefit evaluate`` (matplotlib, Agg):
 :func:`write_report` writes ``report.md``, ``results.json``, ``records.csv``, ``boxplots.png``
 (the paper's Fig. 4), ``lambda_t.png``, ``lambda_c.png``, ``noise.png`` and ``per_face.png``
-(Fig. 5), on real data per group of faces (``annotated``, ``dlib``).
-"""
+(Fig. 5), on real data per group of faces (``annotated``, ``dlib``)."""
 
 from __future__ import annotations
 
@@ -17,25 +16,10 @@ import numpy as np
 
 from candidefit.util.atomic import atomic_path, atomic_write_text
 
-__all__ = [
-    "main_table",
-    "markdown_table",
-    "sweep_tables",
-    "markdown_report",
-    "plot_boxplots",
-    "plot_lambda_t",
-    "plot_lambda_c",
-    "plot_noise",
-    "plot_per_face",
-    "records_csv",
-    "write_report",
-    "muct_tables",
-    "muct_markdown_report",
-    "plot_muct_distributions",
-    "plot_muct_cameras",
-    "plot_muct_consistency",
-    "write_muct_report",
-]
+__all__ = ["main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots", "plot_lambda_t",
+           "plot_lambda_c", "plot_noise", "plot_per_face", "records_csv", "write_report", "muct_tables",
+           "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
+           "write_muct_report"]
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -74,8 +58,7 @@ def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
                 _fmt(s["e_flipw_mean"]), _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
                 _fmt(s["time_ms_median"])]
         if synthetic:
-            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")),
-                    _fmt(s.get("animation_param_rmse"))]
+            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")), _fmt(s.get("animation_param_rmse"))]
         row.append(f"{s['failed']}/{s['faces']}")
         rows.append(row)
     return headers, rows
@@ -103,8 +86,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
         rows = []
         for v, items in per.items():
             for it in items:
-                sub = ("–" if it["shape_subsets"] is None
-                       else f"{it['shape_subsets']}+{it['animation_subsets']}")
+                sub = ("–" if it["shape_subsets"] is None else f"{it['shape_subsets']}+{it['animation_subsets']}")
                 row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
                 if synthetic:
                     row.append(_fmt(it.get("noise_floor")))
@@ -117,9 +99,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     return out
 
 
-# ------------------------------------------------------------------------------------------
-# Plots
-# ------------------------------------------------------------------------------------------
+# --- Plots ----------------------------------------------------------------------------------------
 
 def _plt():
     import matplotlib
@@ -192,8 +172,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     if groups == [None]:
         per = summary["sweeps"][name]
     else:  # one line per variant and group
-        per = {f"{v} ({g})": items for g in groups
-               for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
+        per = {f"{v} ({g})": items for g in groups for v, items in summary["groups"][g]["sweeps"].get(name, {}).items()}
     synthetic = summary["data"] == "synthetic"
     n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
@@ -205,8 +184,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
         ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
                                             for it in items], "o-k")
         ax.set_title("number of subsets (SU + AU)")
-    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"),
-              ("e_flip_trial_fraction", "faces with a flip")]
+    panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"), ("e_flip_trial_fraction", "faces with a flip")]
     if synthetic:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
     for metric, title in panels:
@@ -281,9 +259,7 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     return _save(fig, path)
 
 
-# ------------------------------------------------------------------------------------------
-# Files
-# ------------------------------------------------------------------------------------------
+# --- Files ----------------------------------------------------------------------------------------
 
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
@@ -308,16 +284,14 @@ def _protocol(summary: dict) -> str:
     if summary["data"] == "synthetic":
         syn = cfg["synthetic"]
         active = "all" if syn["active_action_units"] is None else syn["active_action_units"]
-        lines += [
-            f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
-            f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
-            f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
-            "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
-            f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
-            f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, "
-            f"offset ±{syn['offset_range']:g}; "
-            f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}",
-        ]
+        lines += [f"- pixel noise σ = {summary['noise_px']:g} px (Gaussian, per coordinate)",
+                  f"- shape: every unit, at most {syn['shape_amplitude']:g} model units of vertex displacement; "
+                  f"expression: {active} random action units, at most {syn['animation_amplitude']:g} units; "
+                  "each unit also capped where it alone would fold the mesh; folded true meshes redrawn",
+                  f"- pose: yaw ±{syn['yaw_range']:g}°, pitch ±{syn['pitch_range']:g}°, roll ±{syn['roll_range']:g}°, "
+                  f"distance {syn['distance_range'][0]:g}–{syn['distance_range'][1]:g} units, "
+                  f"offset ±{syn['offset_range']:g}; "
+                  f"pinhole f = {syn['focal_length']:g} px, image {syn['image_size'][0]}×{syn['image_size'][1]}"]
     else:
         lines.append(f"- images: `{cfg['images']}`")
         for g, block in (summary.get("groups") or {}).items():
@@ -389,19 +363,16 @@ def _comparison_lines(block: dict) -> list[str]:
     if not comp:
         return []
     base, ours = block["variants"]["A6-WP"], block["variants"]["DLT-S-lambda"]
-    return ["**DLT-S-λ against A6-WP:**", "",
-            f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
+    return ["**DLT-S-λ against A6-WP:**", "", f"- MSE {_fmt(base['mse_px2'])} → {_fmt(ours['mse_px2'])} px² "
             f"({_fmt(comp['mse_reduction_pct'])}% lower; paper 98.95 → 9.42, 90.5% lower)",
             f"- mean E_flip {_fmt(base['e_flip_mean'])} → {_fmt(ours['e_flip_mean'])} "
             f"({_fmt(comp['e_flip_reduction_pct'])}% lower; paper 19.68 → 1.05, 94.7% lower)",
-            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of "
-            f"{comp['faces_compared']} faces", ""]
+            f"- DLT-S-λ's MSE below A6-WP's on {comp['mse_lower_on_faces']} of " f"{comp['faces_compared']} faces", ""]
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths.
-    """
+    ``command``: the command line, quoted in the report) and return their paths."""
     if result.summary.get("data") == "muct":
         return write_muct_report(result, out_dir, command)
     out = Path(out_dir)
@@ -431,9 +402,7 @@ def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
             atomic_write_text(out / "records.csv", records_csv(records))]
 
 
-# ------------------------------------------------------------------------------------------
-# MUCT (candidefit evaluate muct)
-# ------------------------------------------------------------------------------------------
+# --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
 
 def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """The MUCT tables by title: the paper's protocol beside the paper, all faces (distribution
@@ -465,8 +434,7 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
         rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
-                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"]
-                for v, s in fr["variants"].items()]
+                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"] for v, s in fr["variants"].items()]
         out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
     cams = summary["cameras"]
@@ -580,8 +548,7 @@ def _load_line(summary: dict) -> str:
     cpu, load = summary.get("cpu_time_s"), summary.get("load_average") or {}
     out = "" if cpu is None else f"; CPU time {cpu:.0f} s (this process and its workers)"
     if load.get("start") is not None:
-        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} "
-                "at the end")
+        out += (f"; 1-minute load average {_fmt(load['start'])} at the start, {_fmt(load.get('end'))} at the end")
     return out
 
 

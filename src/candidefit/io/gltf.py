@@ -7,8 +7,7 @@ triangles wound outwards, one double-sided material), one morph target per anima
 transform ``world = F (R X + t)`` (``F = diag(1, -1, -1)``: glTF's axes, a frontal face the
 identity), and for a track one animation with one keyframe per frame (docs/formats.md, "glTF").
 Only this module imports pygltflib (``pip install 'candidefit[gltf]'``); :func:`read_glb` reads
-the files back.
-"""
+the files back."""
 
 from __future__ import annotations
 
@@ -30,18 +29,8 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
 from candidefit.util.files import read_regular_file
 
-__all__ = [
-    "INSTALL_HINT",
-    "GLB_MAX_BYTES",
-    "HeadPose",
-    "MorphAnimation",
-    "PhotoView",
-    "GlbContent",
-    "glb_bytes",
-    "track_animation",
-    "track_glb_bytes",
-    "read_glb",
-]
+__all__ = ["INSTALL_HINT", "GLB_MAX_BYTES", "HeadPose", "MorphAnimation", "PhotoView", "GlbContent", "glb_bytes",
+           "track_animation", "track_glb_bytes", "read_glb"]
 
 INSTALL_HINT = "pip install 'candidefit[gltf]'"
 
@@ -156,12 +145,8 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
     (Eq. 1), ``pose`` as the node transform (None: model coordinates), a ``track``'s keyframes,
     ``extras`` in ``asset.extras.candidefit`` and ``view``, the photo's camera, as a second node.
 
-    Raises
-    ------
-    InputError
-        Parameters of the wrong length or not finite, keyframes that do not fit (naming the
-        argument), pygltflib not installed.
-    """
+    Raises InputError: parameters of the wrong length or not finite, keyframes that do not fit (naming
+    the argument), pygltflib not installed."""
     lib = _pygltflib()
     s = _vector(shape, model.n_shape_units, "shape")
     a = _vector(animation, model.n_animation_units, "animation")
@@ -178,8 +163,7 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
         baseColorFactor=[c / 255 for c in MATERIAL_COLOR], metallicFactor=0.0, roughnessFactor=0.8))
     primitive = lib.Primitive(attributes=lib.Attributes(POSITION=position, NORMAL=normal), indices=indices, mode=4,
                               targets=targets, material=0)
-    mesh = lib.Mesh(name="candide3", primitives=[primitive],
-                    weights=[float(v) for v in a],
+    mesh = lib.Mesh(name="candide3", primitives=[primitive], weights=[float(v) for v in a],
                     extras={"targetNames": list(model.animation_unit_ids),
                             "unitNames": list(model.animation_unit_names)})
     node = lib.Node(name="head", mesh=0)
@@ -214,8 +198,7 @@ def _animation(lib, blob: _Blob, track: MorphAnimation, k_a: int):
         raise InputError(f"track weights must be finite, {times.size} x {k_a}, got shape {weights.shape}",
                          param="track")
     t_acc = blob.add(times, "SCALAR", minmax=True)
-    samplers = [lib.AnimationSampler(input=t_acc, output=blob.add(weights.ravel(), "SCALAR"),
-                                     interpolation="LINEAR")]
+    samplers = [lib.AnimationSampler(input=t_acc, output=blob.add(weights.ravel(), "SCALAR"), interpolation="LINEAR")]
     channels = [lib.AnimationChannel(sampler=0, target=lib.AnimationChannelTarget(node=0, path="weights"))]
     if track.poses is not None:
         if len(track.poses) != times.size:
@@ -259,11 +242,7 @@ def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
     the head angles (``rotation_from_euler(...) @ R_HEAD.T``) and ``tx``/``ty``/``tz``; ``shape``
     default the median over the frames with a face.
 
-    Raises
-    ------
-    InputError
-        No rows, no frame with a face, or rows lacking a column (naming ``rows``).
-    """
+    Raises InputError: no rows, no frame with a face, or rows lacking a column (naming ``rows``)."""
     if not rows:
         raise InputError("the track has no frames", param="rows")
     anim_cols = [f"animation:{n}" for n in model.animation_unit_names]
@@ -353,11 +332,7 @@ def _target_position(target: Any) -> int:
 def read_glb(source: str | Path | bytes) -> GlbContent:
     """Read back a ``.glb`` of :func:`glb_bytes` (a file or its bytes; its first mesh, node and animation).
 
-    Raises
-    ------
-    InputError
-        Not a glTF binary of this kind (naming the file and what is missing).
-    """
+    Raises InputError: not a glTF binary of this kind (naming the file and what is missing)."""
     lib = _pygltflib()
     where = None if isinstance(source, bytes | bytearray) else Path(source)
     data = bytes(source) if where is None else read_regular_file(where, GLB_MAX_BYTES, "glTF")  # type: ignore[arg-type]

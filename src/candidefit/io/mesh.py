@@ -19,8 +19,7 @@ back with :func:`read_mesh`:
 ========  ======================================================================================
 
 ``.gltf`` is refused: trimesh writes its buffers as separate files, which cannot be written
-atomically; use ``.glb``.
-"""
+atomically; use ``.glb``."""
 
 from __future__ import annotations
 
@@ -41,10 +40,8 @@ __all__ = ["MESH_FILE_TYPES", "MATERIAL_COLOR", "to_trimesh", "export_mesh", "re
 #: File types :func:`export_mesh` writes (the lower-case suffix without the dot).
 MESH_FILE_TYPES = ("obj", "ply", "glb", "off", "stl")
 
-_EXPORT_OPTIONS: dict[str, dict[str, Any]] = {
-    "obj": {"include_normals": True, "include_texture": True, "digits": 10},
-    "ply": {"encoding": "binary"},
-}
+_EXPORT_OPTIONS: dict[str, dict[str, Any]] = {"obj": {"include_normals": True, "include_texture": True, "digits": 10},
+                                              "ply": {"encoding": "binary"}}
 
 #: RGBA (0..255) of the material of a mesh with texture coordinates (a neutral skin tone).
 MATERIAL_COLOR = (224, 172, 150, 255)
@@ -67,8 +64,7 @@ def _check_arrays(vertices, triangles, vertex_colors):
             raise InputError("triangles must hold whole vertex indices")
     t = t.astype(np.int64)
     if t.size and (t.min() < 0 or t.max() >= len(v)):
-        raise InputError(f"triangles name vertex indices outside 0..{len(v) - 1} "
-                         f"(found {t.min()}..{t.max()})")
+        raise InputError(f"triangles name vertex indices outside 0..{len(v) - 1} " f"(found {t.min()}..{t.max()})")
     c = None
     if vertex_colors is not None:
         c = np.asarray(vertex_colors)
@@ -123,11 +119,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
     ``vertex_colors`` (N, 3|4; uint8 or floats 0..1) or else the texture coordinates ``uv`` (N, 2;
     origin bottom left) with a double-sided material of :data:`MATERIAL_COLOR`.
 
-    Raises
-    ------
-    InputError
-        Wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex.
-    """
+    Raises InputError: wrong shapes, a vertex or uv not finite, or a triangle naming a missing vertex."""
     import trimesh
 
     v, t, c = _check_arrays(vertices, triangles, vertex_colors)
@@ -136,8 +128,7 @@ def to_trimesh(vertices, triangles, vertex_colors=None, uv=None):
         uv = np.asarray(uv, dtype=float)
         if uv.shape != (len(v), 2) or not np.all(np.isfinite(uv)):
             raise InputError(f"uv must be a finite ({len(v)}, 2) array, got shape {uv.shape}", param="uv")
-        material = trimesh.visual.material.PBRMaterial(name="face", baseColorFactor=MATERIAL_COLOR,
-                                                       doubleSided=True)
+        material = trimesh.visual.material.PBRMaterial(name="face", baseColorFactor=MATERIAL_COLOR, doubleSided=True)
         mesh.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
     mesh.vertex_normals = _unit_normals(mesh)  # type: ignore[method-assign]  # trimesh: a settable property
     return mesh
@@ -147,10 +138,7 @@ def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str
     """The lower-case mesh file type (``"obj"``): ``file_type`` (with or without a dot, any case)
     if given, else ``path``'s suffix.
 
-    Raises
-    ------
-    InputError
-        If the type is not one of :data:`MESH_FILE_TYPES` (naming ``path``).
+    Raises InputError: the type is not one of :data:`MESH_FILE_TYPES` (naming ``path``).
 
     >>> mesh_file_type("face.OBJ"), mesh_file_type(None, ".Ply")
     ('obj', 'ply')
@@ -174,11 +162,7 @@ def export_mesh(vertices, triangles, path: str | Path, file_type: str | None = N
     atomically (:func:`candidefit.util.atomic.write_file`); the arrays as :func:`to_trimesh`'s.
     Returns ``path``.
 
-    Raises
-    ------
-    InputError
-        Unknown file type (naming ``path``), bad arrays, or the file cannot be written.
-    """
+    Raises InputError: unknown file type (naming ``path``), bad arrays, or the file cannot be written."""
     path = Path(path)
     ft = mesh_file_type(path, file_type)
     data = to_trimesh(vertices, triangles, vertex_colors, uv).export(file_type=ft, **_EXPORT_OPTIONS.get(ft, {}))
@@ -191,11 +175,7 @@ def read_mesh(path: str | Path):
     """Read a mesh file written by :func:`export_mesh` (or any file trimesh reads) as a
     :class:`trimesh.Trimesh`, the vertices in file order, unreferenced ones included.
 
-    Raises
-    ------
-    InputError
-        If the file is missing or trimesh cannot read it as a triangle mesh.
-    """
+    Raises InputError: the file is missing or trimesh cannot read it as a triangle mesh."""
     import trimesh
 
     path = check_regular_file(path, None, "mesh")

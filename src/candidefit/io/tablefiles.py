@@ -1,6 +1,5 @@
 """Writing tables of rows (dicts keyed by column name): CSV always, Parquet beside it when pyarrow
-imports (None or NaN: an empty CSV cell).
-"""
+imports (None or NaN: an empty CSV cell)."""
 
 from __future__ import annotations
 
@@ -20,8 +19,7 @@ def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
     w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
     w.writeheader()
     for row in rows:
-        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                    for k, v in row.items()})
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v) for k, v in row.items()})
     return buf.getvalue()
 
 
@@ -63,8 +61,7 @@ def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Pa
 
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
     """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports), each
-    atomically; the files written.
-    """
+    atomically; the files written."""
     path = write_file(path, csv_text(rows, columns))
     written = [path]
     if not have_pyarrow():

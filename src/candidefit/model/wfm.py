@@ -9,8 +9,7 @@ ends, UTF-8 or Latin-1 text, and extra comment or blank lines between items. A v
 than once inside one unit has its displacements added up, as a program applying the entries one
 after another would do. Anything else that is wrong raises :class:`~candidefit.errors.InputError`
 naming the file and the line. The file must end with ``# END OF FILE`` so that a file cut
-short after a complete unit is still recognised as truncated.
-"""
+short after a complete unit is still recognised as truncated."""
 
 from __future__ import annotations
 
@@ -26,17 +25,10 @@ from candidefit.model.candide import CandideModel
 
 __all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
-_SECTIONS = {
-    "VERTEX LIST": "vertices",
-    "FACE LIST": "faces",
-    "ANIMATION UNITS LIST": "animation_units",
-    "SHAPE UNITS LIST": "shape_units",
-    "ANIMATION PARAMETERS": "animation_parameters",
-    "SHAPE PARAMETERS": "shape_parameters",
-    "TEXTURE": "texture",
-    "GLOBAL MOTION": "global_motion",
-    "END OF FILE": "end",
-}
+_SECTIONS = {"VERTEX LIST": "vertices", "FACE LIST": "faces", "ANIMATION UNITS LIST": "animation_units",
+             "SHAPE UNITS LIST": "shape_units", "ANIMATION PARAMETERS": "animation_parameters",
+             "SHAPE PARAMETERS": "shape_parameters", "TEXTURE": "texture", "GLOBAL MOTION": "global_motion",
+             "END OF FILE": "end"}
 _REQUIRED = ("vertices", "faces", "animation_units", "shape_units", "end")
 # MPEG-4 facial animation parameter units (FAPU), optionally with the trailing 0 of the standard
 _FAP_UNIT_RE = re.compile(r"^(?:IRISD|ES|ENS|MNS|MW|AU)0?$")
@@ -148,8 +140,7 @@ def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
     """Name and FAP unit of a unit from the comment lines before its vertex count.
 
     The name is the last non-empty comment before the count, or before a trailing FAP-unit
-    line (``# MNS``); earlier comments (separators, notes between units) are ignored.
-    """
+    line (``# MNS``); earlier comments (separators, notes between units) are ignored."""
     texts = [c for _, c in comments if c]
     fap = None
     if len(texts) >= 2 and _FAP_UNIT_RE.match(texts[-1]):
@@ -297,11 +288,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
     """Parse the text of a CANDIDE ``.wfm`` file (bytes: UTF-8, else Latin-1; ``path`` is named
     by the errors and stored in the model).
 
-    Raises
-    ------
-    InputError
-        If the file is empty, binary, truncated, or has a malformed or inconsistent item.
-    """
+    Raises InputError: the file is empty, binary, truncated, or has a malformed or inconsistent item."""
     where = "<string>" if path is None else path
     lines = _Lines(_decode(text, where), where)
     found: dict[str, Any] = {}
@@ -326,11 +313,7 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
 def read_wfm(path: str | Path) -> CandideModel:
     """Read a CANDIDE ``.wfm`` model file.
 
-    Raises
-    ------
-    InputError
-        If the file cannot be read or is malformed (the message names the file and line).
-    """
+    Raises InputError: the file cannot be read or is malformed (the message names the file and line)."""
     path = Path(path)
     return parse_wfm(_read_bytes(path), path)
 
@@ -365,11 +348,7 @@ def _format_units(M: np.ndarray, names, faps, header: str) -> list[str]:
 def format_wfm(model: CandideModel) -> str:
     """The text of a ``.wfm`` file for ``model`` (LF line ends, full float precision).
 
-    Raises
-    ------
-    ValueError
-        If a unit name or texture item could not be read back as written (empty name, line break).
-    """
+    Raises ValueError: a unit name or texture item could not be read back as written (empty name, line break)."""
     for text in (*model.shape_unit_names, *model.animation_unit_names, *model.texture):
         if "\n" in text or "\r" in text:
             raise ValueError(f"unit name or texture item with a line break: {text!r}")
@@ -383,8 +362,7 @@ def format_wfm(model: CandideModel) -> str:
     out.append("")
     out += _format_units(model.animation_units, model.animation_unit_names,
                          model.animation_unit_fap_units, "ANIMATION UNITS LIST")
-    out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units,
-                         "SHAPE UNITS LIST")
+    out += _format_units(model.shape_units, model.shape_unit_names, model.shape_unit_fap_units, "SHAPE UNITS LIST")
     for header, vals in (("ANIMATION PARAMETERS", np.asarray(model.animation_parameters)),
                          ("SHAPE PARAMETERS", np.asarray(model.shape_parameters))):
         nz = np.flatnonzero(vals)
@@ -398,8 +376,7 @@ def format_wfm(model: CandideModel) -> str:
 def write_wfm(model: CandideModel, path: str | Path) -> Path:
     """Write ``model`` as a ``.wfm`` file, atomically (temporary file, then rename).
 
-    Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`).
-    """
+    Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`)."""
     from candidefit.util.atomic import atomic_write_text
 
     path = Path(path)

@@ -1,6 +1,5 @@
 """Reading user text files for the parsers: UTF-8 text, line numbers, cells and numbers, each
-error an :class:`~candidefit.errors.InputError` naming the file and the line.
-"""
+error an :class:`~candidefit.errors.InputError` naming the file and the line."""
 
 from __future__ import annotations
 
@@ -16,9 +15,7 @@ from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 _LINE_END = re.compile(r"\r\n|\r|\n")
 
 
-# ------------------------------------------------------------------------------------------
-# Landmark files
-# ------------------------------------------------------------------------------------------
+# --- Landmark files -------------------------------------------------------------------------------
 
 _CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f]")
 
@@ -36,8 +33,7 @@ def _read_text(path: Path, what: str) -> tuple[str, bytes]:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(f"not a UTF-8 text {what} file (binary?)", path,
-                         data.count(b"\n", 0, exc.start) + 1) from None
+        raise InputError(f"not a UTF-8 text {what} file (binary?)", path, data.count(b"\n", 0, exc.start) + 1) from None
     bad = _CONTROL.search(text)
     if bad:
         line = len(_LINE_END.findall(text, 0, bad.start())) + 1
