@@ -24,7 +24,7 @@ from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitRes
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
-from candidefit.fit.uncertainty import standard_errors, typical_ranges, undetermined
+from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
@@ -429,19 +429,25 @@ class Fitter:
         return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term,
                                     lam_s, self.experiment.lambda_floor), rho)
 
-    def _solve(self, posed: _Posed, t_start: float) -> _Outcome:
+    def _solve(self, posed: _Posed, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
-        caller set them)."""
+        caller set them). ``checked=False``: without the standard errors and the plausibility
+        checks (a fit whose result is not made); ``normal``: the outcome keeps the normal
+        equations of the standard errors (``_Outcome.normal``)."""
         numeric: list[str] = []
         problem = posed.problem
+        se = matrices = None
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
             measured = _measures(problem, state)
             if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
                 state, measured = self._unfold(problem, state, measured)
-            se = standard_errors(self._with_shape_free(problem), state,
-                                 self.model.shape_unit_ids + self.model.animation_unit_ids)
-        return _outcome(problem, state, measured, numeric, t_start, posed.rho)._replace(standard_errors=se)
+            if checked:
+                with_shape = self._with_shape_free(problem)
+                matrices = normal_matrices(with_shape, state)
+                se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
+        out = _outcome(problem, state, measured, numeric, t_start, posed.rho, checked)
+        return out._replace(standard_errors=se, normal=matrices if normal else None)
 
     def _with_shape_free(self, problem: Problem) -> Problem:
         """The problem whose normal equations give the standard errors: a held shape (tracking,
@@ -565,6 +571,7 @@ class _Outcome(NamedTuple):
     image_size: tuple[int, int] | None
     time_s: float
     standard_errors: np.ndarray | None = None
+    normal: NormalMatrices | None = None
 
 
 def _measures(pb: Problem, state: FitState) -> tuple:
@@ -579,15 +586,15 @@ def _measures(pb: Problem, state: FitState) -> tuple:
 
 
 def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float,
-             rho: float | None = None) -> _Outcome:
+             rho: float | None = None, plausible: bool = True) -> _Outcome:
     """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
     (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit;
-    ``rho``: the feature points' RMS radius, if known)."""
+    ``rho``: the feature points' RMS radius, if known; ``plausible``: with the plausibility checks)."""
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
     rho = checks.rms_radius(pb.f) if rho is None else rho
     warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho)
-    if not any(w.code == "non_finite" for w in warns):
+    if plausible and not any(w.code == "non_finite" for w in warns):
         warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
     return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,
                     converged, tuple(warns), state.lambda_used, pb.image_size, time.perf_counter() - t_start)

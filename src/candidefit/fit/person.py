@@ -40,6 +40,7 @@ from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import normal_equations, triangle_columns
 from candidefit.fit.result import FitResult
+from candidefit.fit.uncertainty import NormalMatrices
 from candidefit.geometry.gauss_newton import damped_step
 
 if TYPE_CHECKING:
@@ -159,12 +160,10 @@ class _ViewTerms:
         rss = float(np.vdot(d, d))
         return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
-    def normal_equations(self, s: np.ndarray, with_camera: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`;
-        ``with_camera``: the camera's columns first)."""
+    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
         X, e1, e2 = self._state(s)
-        nc = self.camera.n_params if with_camera else 0
-        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, nc,
+        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
                                    self.lam, e1, e2, self.prior_args)
         return H, g
 
@@ -212,27 +211,37 @@ def _scaled_pinv(A: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
     return (d[:, None] * V[:, keep] / w[keep]) @ (V[:, keep].T * d[None])
 
 
-def _marginal_information(term: _ViewTerms, k: int) -> np.ndarray:
-    """A view's information on the shape (its first ``k`` columns) with its camera and expression
-    free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal equations."""
-    H, _ = term.normal_equations(term.s0, with_camera=True)
-    nc = term.camera.n_params
-    H = np.roll(H, -nc, axis=(0, 1))  # [shape, expression, camera]
-    H_so, H_oo = H[:k, k:], H[k:, k:]
+def _marginal_information(normal: NormalMatrices, free: np.ndarray, ks: int, prior_share: float) -> np.ndarray:
+    """A view's information on its estimated shape units (``free < ks``) with its camera and
+    expression free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal
+    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g`` at its final fit (``normal``, the camera first)."""
+    H = normal.data + prior_share * normal.prior
+    shape = normal.nc + np.flatnonzero(free < ks)
+    other = np.setdiff1d(np.arange(len(H)), shape)
+    H_so, H_oo = H[np.ix_(shape, other)], H[np.ix_(other, other)]
     # a relative ridge of 1e-10 makes H_oo regular where the camera has a gauge (a projective P's
     # scale), a direction H_so does not see
     ridge = np.diag(1e-10 * np.maximum(np.diag(H_oo), 1e-300))
-    return H[:k, :k] - H_so @ np.linalg.solve(H_oo + ridge, H_so.T)
+    return H[np.ix_(shape, shape)] - H_so @ np.linalg.solve(H_oo + ridge, H_so.T)
 
 
-def shape_standard_error(terms: list[_ViewTerms], k: int) -> np.ndarray:
-    """The standard error of the shared shape (the ``terms``' first ``k`` columns, at the final
-    fits) from the joint normal equations of all views: ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i``
-    each view's :func:`_marginal_information` (its camera and expression profiled out), σ̂² the
-    landmark residuals' sum of squares over their count less the parameters fitted."""
-    rss = sum(t.cost(t.s0)[0] for t in terms)
-    dof = sum(2 * len(t.f) for t in terms) - k - sum(t.n_params for t in terms)
-    info = sum((_marginal_information(t, k) for t in terms), np.zeros((k, k)))
+def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
+    """The standard error of the shared shape (its units ``cols``) from the joint normal
+    equations of all views at their final fits: ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each
+    view's :func:`_marginal_information` (its camera and expression profiled out; its prior
+    weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
+    parameters fitted. ``finals``: each view's final fit (its normal equations kept) and its
+    Fitter's free parameters with the shape free."""
+    k = len(cols)
+    info, rss, dof = np.zeros((k, k)), 0.0, -k
+    for start, free in finals:
+        normal = start.outcome.normal
+        if normal is None:  # not finite
+            return np.full(k, math.nan)
+        at = np.searchsorted(cols, free[free < ks])
+        info[np.ix_(at, at)] += _marginal_information(normal, free, ks, 1.0 / len(finals))
+        rss += float(normal.r @ normal.r)
+        dof += len(normal.r) - normal.nc - int(np.count_nonzero(free >= ks))
     with np.errstate(invalid="ignore"):
         return np.sqrt((rss / dof if dof > 0 else math.nan) * np.diag(_scaled_pinv(info)))
 
@@ -266,11 +275,16 @@ class _Params(NamedTuple):
     a: np.ndarray
 
 
-def _solve(fitter: Fitter, posed) -> _Start:
-    """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result."""
-    t_start = time.perf_counter()
-    with fitter._one_blas_thread():
-        return _Start(posed, fitter._solve(posed, t_start))
+def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
+    """One fit of a validated problem as ``Fitter.fit`` runs it (BLAS threads as the caller set
+    them), without making its result; ``checked``: with its standard errors, their normal
+    equations kept, and the plausibility checks (only a fit whose result is made needs them)."""
+    return _Start(posed, fitter._solve(posed, time.perf_counter(), checked, normal=checked))
+
+
+def _checked(fitter: Fitter, start: _Start) -> _Start:
+    """The view's own fit with what its result needs (solved again if it was not checked)."""
+    return start if start.outcome.standard_errors is not None else _solve(fitter, start.posed)
 
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
@@ -298,7 +312,8 @@ def _bad_reason(start: _Start) -> str | None:
 
 
 def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[str, str]]:
-    """Each view's own fit (None where its input is bad) and the views left out, with why."""
+    """Each view's own fit (None where its input is bad; not checked unless it is the only view)
+    and the views left out, with why."""
     starts: list[_Start | None] = []
     left_out: dict[str, str] = {}
     for fitter, view in zip(fitters, views, strict=True):
@@ -308,7 +323,7 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
             starts.append(None)
             left_out[str(view.name)] = f"bad input: {exc}"
             continue
-        start = _solve(fitter, posed)
+        start = _solve(fitter, posed, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:
@@ -358,7 +373,8 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     if not views:
         raise InputError("items must hold at least one view", param="items")
     fitters = _fitters_for(fitter, views)
-    starts, left_out = _first_fits(fitters, views)
+    with fitter._one_blas_thread():  # small matrices: threads only cost
+        starts, left_out = _first_fits(fitters, views)
     names = tuple(str(v.name) for v in views)
     for name, why in left_out.items():
         warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
@@ -366,33 +382,30 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     if not good:
         raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
                          param="items")
-    ks = fitter.model.n_shape_units
+    with fitter._one_blas_thread():
+        shape, shape_err, results = _shared(fitter.model.n_shape_units, fitters, starts, good)
+    return PersonFit(shape, shape_err, tuple(results), names, left_out)
+
+
+def _shared(ks: int, fitters: list, starts: list, good: dict) -> tuple:
+    """The shared shape, its standard error and each view's result: the shape step and the
+    refits (one good view: its own fit)."""
     cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
-    results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], st)
-                                       for k, st in enumerate(starts)]
-    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
-    s0 = np.mean([st.p[cols] for st in good.values()], axis=0)
-    final = dict(good)  # the one view's own fit is the answer
-    with fitter._one_blas_thread():  # small matrices: threads only cost
-        if len(good) > 1:
-            full = np.zeros(ks)
-            full[cols] = shape_step(terms, s0)
-            final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
-        se = shape_standard_error(_final_terms(fitters, final, cols, len(good)), len(cols))
+    results: list[FitResult | None] = [None if st is None or k in good else
+                                       _result(fitters[k], _checked(fitters[k], st)) for k, st in enumerate(starts)]
+    if len(good) > 1:
+        terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
+        full = np.zeros(ks)
+        full[cols] = shape_step(terms, np.mean([st.p[cols] for st in good.values()], axis=0))
+        final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
+    else:  # the one view's own fit is the answer
+        final = {k: _checked(fitters[k], st) for k, st in good.items()}
+    se = shape_standard_error([(st, fitters[k].setup().free) for k, st in final.items()], cols, ks)
     for k, st in final.items():
         results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
-    return PersonFit(shape, shape_err, tuple(results), names, left_out)
-
-
-def _final_terms(fitters: list, final: dict, cols: np.ndarray, n: int) -> list[_ViewTerms]:
-    """The views' terms at their final fits in the shape ``cols`` and each view's expression."""
-    out = []
-    for k, st in final.items():
-        setup = fitters[k].setup()
-        out.append(_ViewTerms(fitters[k], st, np.r_[cols, setup.free[setup.free >= setup.n_shape]], 1.0 / n))
-    return out
+    return shape, shape_err, results
 
 
 def spread_views(results, n: int) -> list[int]:

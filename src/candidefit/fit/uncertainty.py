@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack
@@ -26,7 +26,8 @@ from candidefit.model.candide import CandideModel
 if TYPE_CHECKING:
     from candidefit.fit.procedures import FitState, Problem
 
-__all__ = ["SE_CALIBRATION", "calibration", "standard_errors", "raw_variances", "typical_ranges", "undetermined"]
+__all__ = ["SE_CALIBRATION", "NormalMatrices", "calibration", "normal_matrices", "standard_errors", "raw_variances",
+           "typical_ranges", "undetermined"]
 
 
 @functools.lru_cache(maxsize=64)
@@ -44,35 +45,55 @@ def calibration(scheme: str, method: str, ids: tuple[str, ...]) -> tuple[np.ndar
     return ab[:, 0], ab[:, 1]
 
 
-def standard_errors(pb: Problem, state: FitState, ids: tuple[str, ...]) -> np.ndarray:
-    """The standard error of every parameter ``[s, a]`` (short ids ``ids``) at the procedure's
-    final state, calibrated (NaN for the units not estimated, or when the normal equations are
-    singular or not finite)."""
-    v = raw_variances(pb, state)
-    a, b = calibration(pb.setup.scheme.name, pb.setup.method.name, ids)
-    return np.sqrt(a * v + b * b)
+class NormalMatrices(NamedTuple):
+    """The normal equations of Eq. 10 at a fit's final state in the camera's ``nc`` columns
+    (first) and every estimated unit's: ``JᵀJ`` of the landmark residuals ``r`` (their Jacobian
+    ``J``) and the prior's ``λ_t·J_gᵀJ_g``."""
+
+    data: np.ndarray
+    prior: np.ndarray
+    J: np.ndarray
+    r: np.ndarray
+    nc: int
 
 
-def raw_variances(pb: Problem, state: FitState) -> np.ndarray:
-    """``σ̂²·(H⁻¹)_jj`` of every parameter ``[s, a]`` at the procedure's final state (NaN as in
-    :func:`standard_errors`)."""
+def normal_matrices(pb: Problem, state: FitState) -> NormalMatrices | None:
+    """The :class:`NormalMatrices` of the procedure's final state (None when no unit is
+    estimated or the parameters are not finite)."""
     setup, free = pb.setup, pb.setup.free
-    var = np.full(setup.basis.shape[2], math.nan)
     if free.size == 0 or not np.isfinite(state.p).all():
-        return var
+        return None
     X, B = state.correspondences.points_and_basis(setup, state.p)
     x, Jx, Jc = state.camera.linearize(X)
     nc, n = Jc.shape[2], len(X)
     J = np.concatenate([Jc, np.matmul(Jx, B[:, :, free])], axis=2).reshape(2 * n, -1)
-    r = (x - pb.f).ravel()
-    H = J.T @ J + _prior_hessian(pb, state, nc)
+    return NormalMatrices(J.T @ J, _prior_hessian(pb, state, nc), J, (x - pb.f).ravel(), nc)
+
+
+def standard_errors(pb: Problem, normal: NormalMatrices | None, ids: tuple[str, ...]) -> np.ndarray:
+    """The standard error of every parameter ``[s, a]`` (short ids ``ids``) from the normal
+    equations at the procedure's final state (:func:`normal_matrices`), calibrated (NaN for the
+    units not estimated, or when the normal equations are singular or not finite)."""
+    v = raw_variances(pb, normal)
+    a, b = calibration(pb.setup.scheme.name, pb.setup.method.name, ids)
+    return np.sqrt(a * v + b * b)
+
+
+def raw_variances(pb: Problem, normal: NormalMatrices | None) -> np.ndarray:
+    """``σ̂²·(H⁻¹)_jj`` of every parameter ``[s, a]`` (NaN as in :func:`standard_errors`)."""
+    setup, free = pb.setup, pb.setup.free
+    var = np.full(setup.basis.shape[2], math.nan)
+    if normal is None:
+        return var
+    J, r, nc = normal.J, normal.r, normal.nc
+    H = normal.data + normal.prior
     if pb.lambda_s:
         H[nc:, nc:] += np.diag(pb.lambda_s * setup.shape_ridge_weights)
     parts = _inverse_parts(H, J)
     if parts is None:
         return var
     diag, trace = parts
-    dof = 2 * n - trace
+    dof = len(r) - trace
     if not (dof > 0.5 and np.isfinite(diag).all()):
         return var
     var[free] = np.maximum(diag[nc:], 0.0) * (float(r @ r) / dof)
