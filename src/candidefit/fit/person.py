@@ -35,6 +35,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, _update_contour
@@ -129,8 +130,7 @@ def _prior_columns(setup, cols: tuple[int, ...]):
 class _ViewTerms:
     """One view's part of the shape step, its camera and expression held: Eq. 10's landmark
     term ``‖P(X(s)) − f‖²`` and prior ``λ·prior_share·g(T̂(s, a))`` (Eq. 9) in the shape units
-    ``cols``, with the solver's compiled normal equations (the camera's columns none).
-    ``cols`` may also hold expression columns (after the shape's)."""
+    ``cols``, with the solver's compiled normal equations (the camera's columns none)."""
 
     def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
@@ -146,7 +146,6 @@ class _ViewTerms:
         self.lam = start.lam * prior_share if setup.method.prior else 0.0
         pc = _prior_columns(setup, tuple(int(c) for c in cols))
         self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
-        self.n_params = self.camera.n_params + int(np.count_nonzero(setup.free >= setup.n_shape))
 
     def _state(self, s: np.ndarray) -> tuple:
         p = self.p.copy()
@@ -160,41 +159,41 @@ class _ViewTerms:
         rss = float(np.vdot(d, d))
         return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
-    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
+    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)
+        and its whole cost there."""
         X, e1, e2 = self._state(s)
-        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
-                                   self.lam, e1, e2, self.prior_args)
-        return H, g
+        H, g, rss = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
+                                     self.lam, e1, e2, self.prior_args)
+        return H, g, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
 
-def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     eqs = [t.normal_equations(s) for t in terms]
-    return sum(H for H, _ in eqs), sum(g for _, g in eqs)  # type: ignore[return-value]
+    return sum(e[0] for e in eqs), sum(e[1] for e in eqs), sum(e[2] for e in eqs)  # type: ignore[return-value]
 
 
 def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.ndarray:
     """The shape minimising the views' summed cost, their cameras and expressions held: damped
     Gauss–Newton steps (at most ``steps``) from ``s`` on the normal equations
-    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`)."""
-    costs = [t.cost(s) for t in terms]
-    cost, mu = sum(c for _, c in costs), 1e-3
+    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`; a trial
+    point's normal equations are made with its cost, for the next step)."""
+    H, g, cost = _summed(terms, s)
+    mu = 1e-3
     for _ in range(steps):
-        H, g = _summed(terms, s)
         D = np.diag(np.maximum(np.diag(H), 1e-12))
 
         def solve(m: float, H=H, g=g, D=D) -> np.ndarray:
             return -np.linalg.solve(H + m * D, g)
 
         def trial(delta: np.ndarray, cost=cost, s=s):
-            new = [t.cost(s + delta) for t in terms]
-            c_new = sum(c for _, c in new)
-            return (s + delta, new, c_new) if math.isfinite(c_new) and c_new < cost else None
+            H_new, g_new, c_new = _summed(terms, s + delta)
+            return (s + delta, H_new, g_new, c_new) if math.isfinite(c_new) and c_new < cost else None
 
         state, mu, _ = damped_step(solve, trial, mu, _TRIES)
         if state is None:
             break
-        s, costs, new = state
+        s, H, g, new = state
         done = cost - new <= _RTOL * cost
         cost = new
         if done:
@@ -211,18 +210,21 @@ def _scaled_pinv(A: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
     return (d[:, None] * V[:, keep] / w[keep]) @ (V[:, keep].T * d[None])
 
 
-def _marginal_information(normal: NormalMatrices, free: np.ndarray, ks: int, prior_share: float) -> np.ndarray:
-    """A view's information on its estimated shape units (``free < ks``) with its camera and
+def _marginal_information(normal: NormalMatrices, n_shape: int, prior_share: float) -> np.ndarray:
+    """A view's information on its ``n_shape`` estimated shape units with its camera and
     expression free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal
-    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g`` at its final fit (``normal``, the camera first)."""
-    H = normal.data + prior_share * normal.prior
-    shape = normal.nc + np.flatnonzero(free < ks)
-    other = np.setdiff1d(np.arange(len(H)), shape)
-    H_so, H_oo = H[np.ix_(shape, other)], H[np.ix_(other, other)]
+    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g`` at its final fit (``normal``: the camera's
+    columns, then the shape's, then the expression's)."""
+    H = np.roll(normal.data + prior_share * normal.prior, -normal.nc, axis=(0, 1))  # [shape, expression, camera]
+    k = n_shape
+    H_so, H_oo = H[:k, k:], H[k:, k:]
     # a relative ridge of 1e-10 makes H_oo regular where the camera has a gauge (a projective P's
     # scale), a direction H_so does not see
-    ridge = np.diag(1e-10 * np.maximum(np.diag(H_oo), 1e-300))
-    return H[np.ix_(shape, shape)] - H_so @ np.linalg.solve(H_oo + ridge, H_so.T)
+    H_oo.flat[::len(H_oo) + 1] += 1e-10 * np.maximum(np.diag(H_oo), 1e-300)
+    c, x, info = lapack.dposv(H_oo, H_so.T)
+    if info != 0:  # not positive definite in floating point
+        x = np.linalg.solve(H_oo, H_so.T)
+    return H[:k, :k] - H_so @ x
 
 
 def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
@@ -239,7 +241,7 @@ def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarr
         if normal is None:  # not finite
             return np.full(k, math.nan)
         at = np.searchsorted(cols, free[free < ks])
-        info[np.ix_(at, at)] += _marginal_information(normal, free, ks, 1.0 / len(finals))
+        info[np.ix_(at, at)] += _marginal_information(normal, len(at), 1.0 / len(finals))
         rss += float(normal.r @ normal.r)
         dof += len(normal.r) - normal.nc - int(np.count_nonzero(free >= ks))
     with np.errstate(invalid="ignore"):
