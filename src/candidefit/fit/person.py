@@ -8,9 +8,10 @@ The joint problem is Eq. 10 summed over the images with one shape::
 solved approximately in three steps (one round of block-coordinate descent, the shape step
 with the prior of the one shape counted once):
 
-1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets);
-   a view whose fit fails (bad input, non-finite, a large reprojection error, a degenerate
-   camera) is left out of the shared shape, with a warning naming it;
+1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets;
+   without its result's standard errors and checks); a view whose fit fails (bad input,
+   non-finite, a large reprojection error, a degenerate camera) is left out of the shared shape,
+   with a warning naming it;
 2. the shape step (:func:`shape_step`): the cameras and expressions of step 1 held, one damped
    Gauss–Newton problem in ``s`` over all views' landmark and prior residuals, from the mean of
    their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``, each view's from the solver's
@@ -21,8 +22,8 @@ with the prior of the one shape counted once):
    final results are made (FitResult and head pose), once each.
 
 The standard error of ``s`` (:func:`shape_standard_error`) is from the joint normal equations
-of all views at the final fits, each view's camera and expression profiled out (their Schur
-complement), not conditional on them.
+of all views at the final fits (those of their own standard errors), each view's camera and
+expression profiled out (their Schur complement), not conditional on them.
 """
 
 from __future__ import annotations
@@ -160,8 +161,7 @@ class _ViewTerms:
         return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
     def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)
-        and its whole cost there."""
+        """``JᵀJ``, ``Jᵀr`` and the cost of the view at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
         X, e1, e2 = self._state(s)
         H, g, rss = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
                                      self.lam, e1, e2, self.prior_args)
@@ -176,8 +176,7 @@ def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndar
 def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.ndarray:
     """The shape minimising the views' summed cost, their cameras and expressions held: damped
     Gauss–Newton steps (at most ``steps``) from ``s`` on the normal equations
-    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`; a trial
-    point's normal equations are made with its cost, for the next step)."""
+    ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`)."""
     H, g, cost = _summed(terms, s)
     mu = 1e-3
     for _ in range(steps):
@@ -211,29 +210,24 @@ def _scaled_pinv(A: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
 
 
 def _marginal_information(normal: NormalMatrices, n_shape: int, prior_share: float) -> np.ndarray:
-    """A view's information on its ``n_shape`` estimated shape units with its camera and
-    expression free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal
-    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g`` at its final fit (``normal``: the camera's
-    columns, then the shape's, then the expression's)."""
-    H = np.roll(normal.data + prior_share * normal.prior, -normal.nc, axis=(0, 1))  # [shape, expression, camera]
-    k = n_shape
+    """A view's information on its ``n_shape`` shape units (after the camera's columns) with its
+    camera and expression free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its normal
+    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g``."""
+    k, H = n_shape, np.roll(normal.data + prior_share * normal.prior, -normal.nc, axis=(0, 1))  # [s, a, camera]
     H_so, H_oo = H[:k, k:], H[k:, k:]
     # a relative ridge of 1e-10 makes H_oo regular where the camera has a gauge (a projective P's
     # scale), a direction H_so does not see
     H_oo.flat[::len(H_oo) + 1] += 1e-10 * np.maximum(np.diag(H_oo), 1e-300)
-    c, x, info = lapack.dposv(H_oo, H_so.T)
-    if info != 0:  # not positive definite in floating point
-        x = np.linalg.solve(H_oo, H_so.T)
-    return H[:k, :k] - H_so @ x
+    _, x, info = lapack.dposv(H_oo, H_so.T)
+    return H[:k, :k] - H_so @ (x if info == 0 else np.linalg.solve(H_oo, H_so.T))
 
 
 def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
     """The standard error of the shared shape (its units ``cols``) from the joint normal
-    equations of all views at their final fits: ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each
-    view's :func:`_marginal_information` (its camera and expression profiled out; its prior
-    weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
-    parameters fitted. ``finals``: each view's final fit (its normal equations kept) and its
-    Fitter's free parameters with the shape free."""
+    equations of all views at their final fits (``finals``: each with its Fitter's free
+    parameters): ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each view's :func:`_marginal_information`
+    (prior weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
+    parameters fitted."""
     k = len(cols)
     info, rss, dof = np.zeros((k, k)), 0.0, -k
     for start, free in finals:
@@ -278,14 +272,13 @@ class _Params(NamedTuple):
 
 
 def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
-    """One fit of a validated problem as ``Fitter.fit`` runs it (BLAS threads as the caller set
-    them), without making its result; ``checked``: with its standard errors, their normal
-    equations kept, and the plausibility checks (only a fit whose result is made needs them)."""
+    """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result;
+    ``checked``: with what its result needs (standard errors, their normal equations, checks)."""
     return _Start(posed, fitter._solve(posed, time.perf_counter(), checked, normal=checked))
 
 
 def _checked(fitter: Fitter, start: _Start) -> _Start:
-    """The view's own fit with what its result needs (solved again if it was not checked)."""
+    """``start``, solved again if it was not checked."""
     return start if start.outcome.standard_errors is not None else _solve(fitter, start.posed)
 
 
@@ -314,8 +307,8 @@ def _bad_reason(start: _Start) -> str | None:
 
 
 def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[str, str]]:
-    """Each view's own fit (None where its input is bad; not checked unless it is the only view)
-    and the views left out, with why."""
+    """Each view's own fit (None where its input is bad; checked if it is the only view) and the
+    views left out, with why."""
     starts: list[_Start | None] = []
     left_out: dict[str, str] = {}
     for fitter, view in zip(fitters, views, strict=True):
@@ -377,37 +370,30 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     fitters = _fitters_for(fitter, views)
     with fitter._one_blas_thread():  # small matrices: threads only cost
         starts, left_out = _first_fits(fitters, views)
-    names = tuple(str(v.name) for v in views)
-    for name, why in left_out.items():
-        warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
-    good = {k: st for k, st in enumerate(starts) if st is not None and names[k] not in left_out}
-    if not good:
-        raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
-                         param="items")
-    with fitter._one_blas_thread():
-        shape, shape_err, results = _shared(fitter.model.n_shape_units, fitters, starts, good)
-    return PersonFit(shape, shape_err, tuple(results), names, left_out)
-
-
-def _shared(ks: int, fitters: list, starts: list, good: dict) -> tuple:
-    """The shared shape, its standard error and each view's result: the shape step and the
-    refits (one good view: its own fit)."""
-    cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
-    results: list[FitResult | None] = [None if st is None or k in good else
-                                       _result(fitters[k], _checked(fitters[k], st)) for k, st in enumerate(starts)]
-    if len(good) > 1:
-        terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
-        full = np.zeros(ks)
-        full[cols] = shape_step(terms, np.mean([st.p[cols] for st in good.values()], axis=0))
-        final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
-    else:  # the one view's own fit is the answer
-        final = {k: _checked(fitters[k], st) for k, st in good.items()}
-    se = shape_standard_error([(st, fitters[k].setup().free) for k, st in final.items()], cols, ks)
-    for k, st in final.items():
-        results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
+        names = tuple(str(v.name) for v in views)
+        for name, why in left_out.items():
+            warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
+        good = {k: st for k, st in enumerate(starts) if st is not None and names[k] not in left_out}
+        if not good:
+            raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
+                             param="items")
+        ks = fitter.model.n_shape_units
+        cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
+        results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], _checked(
+            fitters[k], st)) for k, st in enumerate(starts)]
+        if len(good) > 1:
+            terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
+            full = np.zeros(ks)
+            full[cols] = shape_step(terms, np.mean([st.p[cols] for st in good.values()], axis=0))
+            final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
+        else:  # the one view's own fit is the answer
+            final = {k: _checked(fitters[k], st) for k, st in good.items()}
+        se = shape_standard_error([(st, fitters[k].setup().free) for k, st in final.items()], cols, ks)
+        for k, st in final.items():
+            results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
-    return shape, shape_err, results
+    return PersonFit(shape, shape_err, tuple(results), names, left_out)
 
 
 def spread_views(results, n: int) -> list[int]:
