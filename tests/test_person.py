@@ -53,10 +53,10 @@ def test_the_joint_shape_of_five_views_halves_the_single_view_vertex_error(model
         se = joint.shape_se[list(estimable)]
         assert np.all(np.isfinite(se)) and np.all(se > 0)
         z.append(np.abs(joint.shape - s_true)[list(estimable)] / se)
-    # measured: 0.457 (the mean of the single-view shapes: 0.518)
+    # measured: 0.444 (the mean of the single-view shapes: 0.482)
     assert np.mean(ratios) <= 0.5
     # the SE, camera and expression profiled out, is calibrated: 2 SE hold the error of about 95%
-    # of the units (measured: 0.962; the SE conditional on them held only 65-69%)
+    # of the units (measured: 0.923; the SE conditional on them held only 65-69%)
     coverage = float(np.mean(np.concatenate(z) <= 2))
     assert 0.9 <= coverage <= 0.99
     assert np.isnan(joint.shape_se[[u for u in range(14) if u not in estimable]]).all()
