@@ -431,9 +431,8 @@ class Fitter:
 
     def _solve(self, posed: _Posed, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
-        caller set them). ``checked=False``: without the standard errors and the plausibility
-        checks (a fit whose result is not made); ``normal``: the outcome keeps the normal
-        equations of the standard errors (``_Outcome.normal``)."""
+        caller set them); ``checked=False``: without standard errors and plausibility checks (a fit
+        whose result is not made); ``normal``: keep their normal equations (``_Outcome.normal``)."""
         numeric: list[str] = []
         problem = posed.problem
         se = matrices = None

@@ -5,8 +5,7 @@ The joint problem is Eq. 10 summed over the images with one shape::
 
     min  Σ_i ‖v′_i(s, a_i) − f_i‖² + λ_i·g(T̂(s, a_i))     over s and every camera_i, a_i
 
-solved approximately in three steps (one round of block-coordinate descent, the shape step
-with the prior of the one shape counted once):
+solved approximately in three steps (one round of block-coordinate descent):
 
 1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets;
    without its result's standard errors and checks); a view whose fit fails (bad input,
@@ -135,7 +134,7 @@ class _ViewTerms:
 
     def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
-        self.f, self.camera, self.p, self.cols = start.f, start.camera, start.p.copy(), cols
+        self.f, self.camera, self.p, self.cols = start.posed.problem.f, start.outcome.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
         if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
             _update_contour(corr, setup, self.camera, self.p, self.f)
@@ -144,7 +143,7 @@ class _ViewTerms:
         nz = np.any(self.B != 0.0, axis=1)  # each point's nonzero columns, first and increasing
         self.rows = (np.argsort(~nz, axis=1, kind="stable").astype(np.int64), nz.sum(axis=1).astype(np.int64))
         self.prior, self.term = setup.prior, fitter.term
-        self.lam = start.lam * prior_share if setup.method.prior else 0.0
+        self.lam = start.outcome.lambda_used * prior_share if setup.method.prior else 0.0
         pc = _prior_columns(setup, tuple(int(c) for c in cols))
         self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
 
@@ -250,25 +249,8 @@ class _Start(NamedTuple):
     outcome: Any
 
     @property
-    def f(self) -> np.ndarray:
-        return self.posed.problem.f
-
-    @property
-    def camera(self) -> Any:
-        return self.outcome.camera
-
-    @property
     def p(self) -> np.ndarray:
         return self.outcome.p
-
-    @property
-    def lam(self) -> float:
-        return self.outcome.lambda_used
-
-
-class _Params(NamedTuple):
-    s: np.ndarray
-    a: np.ndarray
 
 
 def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
@@ -284,7 +266,7 @@ def _checked(fitter: Fitter, start: _Start) -> _Start:
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
     """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(fixed_shape).result(start.f, start.outcome.image_size, start.outcome)
+    return fitter._prepared_for(fixed_shape).result(start.posed.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
@@ -294,7 +276,7 @@ def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     p0 = start.p.copy()
     p0[~prep.free_mask] = 0.0
     p0[:len(shape)] = shape
-    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.camera)
+    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera)
     return _solve(fitter, start.posed._replace(problem=problem))
 
 
@@ -401,8 +383,9 @@ def spread_views(results, n: int) -> list[int]:
     expression: greedy farthest-point sampling from the first, on the yaw, pitch, roll (degrees,
     0 without a head pose) and action units, each standardised over the results.
 
+    >>> from types import SimpleNamespace
     >>> class R:  # a stand-in FitResult: no head pose, one action unit
-    ...     def __init__(self, a): self.parameters, self.pose = _Params(np.zeros(0), np.array([a])), None
+    ...     def __init__(self, a): self.parameters, self.pose = SimpleNamespace(a=np.array([a])), None
     >>> spread_views([R(0.0), R(0.1), R(1.0), R(0.5)], 3)
     [0, 2, 3]
     """

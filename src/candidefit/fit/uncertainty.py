@@ -46,9 +46,8 @@ def calibration(scheme: str, method: str, ids: tuple[str, ...]) -> tuple[np.ndar
 
 
 class NormalMatrices(NamedTuple):
-    """The normal equations of Eq. 10 at a fit's final state in the camera's ``nc`` columns
-    (first) and every estimated unit's: ``JᵀJ`` of the landmark residuals ``r`` (their Jacobian
-    ``J``) and the prior's ``λ_t·J_gᵀJ_g``."""
+    """Eq. 10's normal equations at a fit's final state, the camera's ``nc`` columns first: ``JᵀJ``
+    of the landmark residuals ``r`` (Jacobian ``J``) and the prior's ``λ_t·J_gᵀJ_g``."""
 
     data: np.ndarray
     prior: np.ndarray
@@ -71,9 +70,8 @@ def normal_matrices(pb: Problem, state: FitState) -> NormalMatrices | None:
 
 
 def standard_errors(pb: Problem, normal: NormalMatrices | None, ids: tuple[str, ...]) -> np.ndarray:
-    """The standard error of every parameter ``[s, a]`` (short ids ``ids``) from the normal
-    equations at the procedure's final state (:func:`normal_matrices`), calibrated (NaN for the
-    units not estimated, or when the normal equations are singular or not finite)."""
+    """The calibrated standard error of every parameter ``[s, a]`` (short ids ``ids``) from a fit's
+    :func:`normal_matrices` (NaN for the units not estimated, or normal equations singular or not finite)."""
     v = raw_variances(pb, normal)
     a, b = calibration(pb.setup.scheme.name, pb.setup.method.name, ids)
     return np.sqrt(a * v + b * b)
