@@ -1,7 +1,7 @@
 """The cost of ``Fitter.fit_person`` of 5 images against one ``Fitter.fit`` (issue 23: at most 6x),
 and the shared shape's vertex error against the single views' (target: at most 0.5x): synthetic
 people (:func:`candidefit.evaluation.identity.synthetic_person`, 1 px noise, jaw points at their
-vertices, ``contour="fixed"``), CPU time, the best of ``--repeats`` rounds.
+vertices, ``contour="fixed"``), CPU time, the best of ``--repeats`` rounds (each times both in turn).
 
     .venv/bin/python docs/scripts/person_cost.py [--people 10] [--repeats 5]
 
@@ -22,14 +22,16 @@ from candidefit.fit.schemes import get_scheme
 from candidefit.model.lookup import load_model
 
 
-def best_cpu_ms(fn, repeats: int) -> float:
-    """The least CPU time of ``repeats`` calls of ``fn``, milliseconds."""
-    best = float("inf")
+def best_cpu_ms(fns, repeats: int) -> list[float]:
+    """The least CPU time of each of ``fns`` over ``repeats`` rounds (each round calls them in
+    turn: a shared machine's load falls alike on all), milliseconds."""
+    best = [float("inf")] * len(fns)
     for _ in range(repeats):
-        t = time.process_time()
-        fn()
-        best = min(best, time.process_time() - t)
-    return 1e3 * best
+        for k, fn in enumerate(fns):
+            t = time.process_time()
+            fn()
+            best[k] = min(best[k], time.process_time() - t)
+    return [1e3 * b for b in best]
 
 
 def main() -> None:
@@ -51,9 +53,8 @@ def main() -> None:
     def joints():
         return [fitter.fit_person(views) for _, views in people]
 
-    n = 5 * args.people
-    one = best_cpu_ms(singles, args.repeats) / n
-    person = best_cpu_ms(joints, args.repeats) / args.people
+    one, person = best_cpu_ms([singles, joints], args.repeats)
+    one, person = one / (5 * args.people), person / args.people
     used = model.used_vertices
 
     def err(s_true, s):
