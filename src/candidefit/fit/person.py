@@ -5,12 +5,12 @@ The joint problem is Eq. 10 summed over the images with one shape::
 
     min  Σ_i ‖v′_i(s, a_i) − f_i‖² + λ_i·g(T̂(s, a_i))     over s and every camera_i, a_i
 
-solved approximately in three steps (one round of block-coordinate descent, the shape step
-with the prior of the one shape counted once):
+solved approximately in three steps (one round of block-coordinate descent):
 
-1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets);
-   a view whose fit fails (bad input, non-finite, a large reprojection error, a degenerate
-   camera) is left out of the shared shape, with a warning naming it;
+1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets;
+   without its result's standard errors and checks); a view whose fit fails (bad input,
+   non-finite, a large reprojection error, a degenerate camera) is left out of the shared shape,
+   with a warning naming it;
 2. the shape step (:func:`shape_step`): the cameras and expressions of step 1 held, one damped
    Gauss–Newton problem in ``s`` over all views' landmark and prior residuals, from the mean of
    their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``, each view's from the solver's
@@ -21,8 +21,8 @@ with the prior of the one shape counted once):
    final results are made (FitResult and head pose), once each.
 
 The standard error of ``s`` (:func:`shape_standard_error`) is from the joint normal equations
-of all views at the final fits, each view's camera and expression profiled out (their Schur
-complement), not conditional on them.
+of all views at the final fits (those of their own standard errors), each view's camera and
+expression profiled out (their Schur complement), not conditional on them.
 """
 
 from __future__ import annotations
@@ -35,11 +35,13 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+from scipy.linalg import lapack
 
 from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import normal_equations, triangle_columns
 from candidefit.fit.result import FitResult
+from candidefit.fit.uncertainty import NormalMatrices
 from candidefit.geometry.gauss_newton import damped_step
 
 if TYPE_CHECKING:
@@ -128,12 +130,11 @@ def _prior_columns(setup, cols: tuple[int, ...]):
 class _ViewTerms:
     """One view's part of the shape step, its camera and expression held: Eq. 10's landmark
     term ``‖P(X(s)) − f‖²`` and prior ``λ·prior_share·g(T̂(s, a))`` (Eq. 9) in the shape units
-    ``cols``, with the solver's compiled normal equations (the camera's columns none).
-    ``cols`` may also hold expression columns (after the shape's)."""
+    ``cols``, with the solver's compiled normal equations (the camera's columns none)."""
 
     def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
-        self.f, self.camera, self.p, self.cols = start.f, start.camera, start.p.copy(), cols
+        self.f, self.camera, self.p, self.cols = start.posed.problem.f, start.outcome.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
         if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
             _update_contour(corr, setup, self.camera, self.p, self.f)
@@ -142,10 +143,9 @@ class _ViewTerms:
         nz = np.any(self.B != 0.0, axis=1)  # each point's nonzero columns, first and increasing
         self.rows = (np.argsort(~nz, axis=1, kind="stable").astype(np.int64), nz.sum(axis=1).astype(np.int64))
         self.prior, self.term = setup.prior, fitter.term
-        self.lam = start.lam * prior_share if setup.method.prior else 0.0
+        self.lam = start.outcome.lambda_used * prior_share if setup.method.prior else 0.0
         pc = _prior_columns(setup, tuple(int(c) for c in cols))
         self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
-        self.n_params = self.camera.n_params + int(np.count_nonzero(setup.free >= setup.n_shape))
 
     def _state(self, s: np.ndarray) -> tuple:
         p = self.p.copy()
@@ -159,43 +159,39 @@ class _ViewTerms:
         rss = float(np.vdot(d, d))
         return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
-    def normal_equations(self, s: np.ndarray, with_camera: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """``JᵀJ`` and ``Jᵀr`` of the view's residuals at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`;
-        ``with_camera``: the camera's columns first)."""
+    def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``JᵀJ``, ``Jᵀr`` and the cost of the view at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
         X, e1, e2 = self._state(s)
-        nc = self.camera.n_params if with_camera else 0
-        H, g, _ = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, nc,
-                                   self.lam, e1, e2, self.prior_args)
-        return H, g
+        H, g, rss = normal_equations(tuple(self.camera.linearize(X)), (X, self.B, *self.rows), self.f, 0,
+                                     self.lam, e1, e2, self.prior_args)
+        return H, g, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
 
 
-def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _summed(terms: list[_ViewTerms], s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     eqs = [t.normal_equations(s) for t in terms]
-    return sum(H for H, _ in eqs), sum(g for _, g in eqs)  # type: ignore[return-value]
+    return sum(e[0] for e in eqs), sum(e[1] for e in eqs), sum(e[2] for e in eqs)  # type: ignore[return-value]
 
 
 def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.ndarray:
     """The shape minimising the views' summed cost, their cameras and expressions held: damped
     Gauss–Newton steps (at most ``steps``) from ``s`` on the normal equations
     ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ`` (:func:`candidefit.geometry.gauss_newton.damped_step`)."""
-    costs = [t.cost(s) for t in terms]
-    cost, mu = sum(c for _, c in costs), 1e-3
+    H, g, cost = _summed(terms, s)
+    mu = 1e-3
     for _ in range(steps):
-        H, g = _summed(terms, s)
         D = np.diag(np.maximum(np.diag(H), 1e-12))
 
         def solve(m: float, H=H, g=g, D=D) -> np.ndarray:
             return -np.linalg.solve(H + m * D, g)
 
         def trial(delta: np.ndarray, cost=cost, s=s):
-            new = [t.cost(s + delta) for t in terms]
-            c_new = sum(c for _, c in new)
-            return (s + delta, new, c_new) if math.isfinite(c_new) and c_new < cost else None
+            H_new, g_new, c_new = _summed(terms, s + delta)
+            return (s + delta, H_new, g_new, c_new) if math.isfinite(c_new) and c_new < cost else None
 
         state, mu, _ = damped_step(solve, trial, mu, _TRIES)
         if state is None:
             break
-        s, costs, new = state
+        s, H, g, new = state
         done = cost - new <= _RTOL * cost
         cost = new
         if done:
@@ -212,27 +208,35 @@ def _scaled_pinv(A: np.ndarray, rcond: float = 1e-15) -> np.ndarray:
     return (d[:, None] * V[:, keep] / w[keep]) @ (V[:, keep].T * d[None])
 
 
-def _marginal_information(term: _ViewTerms, k: int) -> np.ndarray:
-    """A view's information on the shape (its first ``k`` columns) with its camera and expression
-    free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its joint normal equations."""
-    H, _ = term.normal_equations(term.s0, with_camera=True)
-    nc = term.camera.n_params
-    H = np.roll(H, -nc, axis=(0, 1))  # [shape, expression, camera]
+def _marginal_information(normal: NormalMatrices, n_shape: int, prior_share: float) -> np.ndarray:
+    """A view's information on its ``n_shape`` shape units (after the camera's columns) with its
+    camera and expression free: the Schur complement ``H_ss − H_so·H_oo⁻¹·H_os`` of its normal
+    equations ``JᵀJ + prior_share·λ·J_gᵀJ_g``."""
+    k, H = n_shape, np.roll(normal.data + prior_share * normal.prior, -normal.nc, axis=(0, 1))  # [s, a, camera]
     H_so, H_oo = H[:k, k:], H[k:, k:]
     # a relative ridge of 1e-10 makes H_oo regular where the camera has a gauge (a projective P's
     # scale), a direction H_so does not see
-    ridge = np.diag(1e-10 * np.maximum(np.diag(H_oo), 1e-300))
-    return H[:k, :k] - H_so @ np.linalg.solve(H_oo + ridge, H_so.T)
+    H_oo.flat[::len(H_oo) + 1] += 1e-10 * np.maximum(np.diag(H_oo), 1e-300)
+    _, x, info = lapack.dposv(H_oo, H_so.T)
+    return H[:k, :k] - H_so @ (x if info == 0 else np.linalg.solve(H_oo, H_so.T))
 
 
-def shape_standard_error(terms: list[_ViewTerms], k: int) -> np.ndarray:
-    """The standard error of the shared shape (the ``terms``' first ``k`` columns, at the final
-    fits) from the joint normal equations of all views: ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i``
-    each view's :func:`_marginal_information` (its camera and expression profiled out), σ̂² the
-    landmark residuals' sum of squares over their count less the parameters fitted."""
-    rss = sum(t.cost(t.s0)[0] for t in terms)
-    dof = sum(2 * len(t.f) for t in terms) - k - sum(t.n_params for t in terms)
-    info = sum((_marginal_information(t, k) for t in terms), np.zeros((k, k)))
+def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
+    """The standard error of the shared shape (its units ``cols``) from the joint normal
+    equations of all views at their final fits (``finals``: each with its Fitter's free
+    parameters): ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each view's :func:`_marginal_information`
+    (prior weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
+    parameters fitted."""
+    k = len(cols)
+    info, rss, dof = np.zeros((k, k)), 0.0, -k
+    for start, free in finals:
+        normal = start.outcome.normal
+        if normal is None:  # not finite
+            return np.full(k, math.nan)
+        at = np.searchsorted(cols, free[free < ks])
+        info[np.ix_(at, at)] += _marginal_information(normal, len(at), 1.0 / len(finals))
+        rss += float(normal.r @ normal.r)
+        dof += len(normal.r) - normal.nc - int(np.count_nonzero(free >= ks))
     with np.errstate(invalid="ignore"):
         return np.sqrt((rss / dof if dof > 0 else math.nan) * np.diag(_scaled_pinv(info)))
 
@@ -245,37 +249,24 @@ class _Start(NamedTuple):
     outcome: Any
 
     @property
-    def f(self) -> np.ndarray:
-        return self.posed.problem.f
-
-    @property
-    def camera(self) -> Any:
-        return self.outcome.camera
-
-    @property
     def p(self) -> np.ndarray:
         return self.outcome.p
 
-    @property
-    def lam(self) -> float:
-        return self.outcome.lambda_used
+
+def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
+    """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result;
+    ``checked``: with what its result needs (standard errors, their normal equations, checks)."""
+    return _Start(posed, fitter._solve(posed, time.perf_counter(), checked, normal=checked))
 
 
-class _Params(NamedTuple):
-    s: np.ndarray
-    a: np.ndarray
-
-
-def _solve(fitter: Fitter, posed) -> _Start:
-    """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result."""
-    t_start = time.perf_counter()
-    with fitter._one_blas_thread():
-        return _Start(posed, fitter._solve(posed, t_start))
+def _checked(fitter: Fitter, start: _Start) -> _Start:
+    """``start``, solved again if it was not checked."""
+    return start if start.outcome.standard_errors is not None else _solve(fitter, start.posed)
 
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
     """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(fixed_shape).result(start.f, start.outcome.image_size, start.outcome)
+    return fitter._prepared_for(fixed_shape).result(start.posed.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
@@ -285,7 +276,7 @@ def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     p0 = start.p.copy()
     p0[~prep.free_mask] = 0.0
     p0[:len(shape)] = shape
-    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.camera)
+    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera)
     return _solve(fitter, start.posed._replace(problem=problem))
 
 
@@ -298,7 +289,8 @@ def _bad_reason(start: _Start) -> str | None:
 
 
 def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[str, str]]:
-    """Each view's own fit (None where its input is bad) and the views left out, with why."""
+    """Each view's own fit (None where its input is bad; checked if it is the only view) and the
+    views left out, with why."""
     starts: list[_Start | None] = []
     left_out: dict[str, str] = {}
     for fitter, view in zip(fitters, views, strict=True):
@@ -308,7 +300,7 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
             starts.append(None)
             left_out[str(view.name)] = f"bad input: {exc}"
             continue
-        start = _solve(fitter, posed)
+        start = _solve(fitter, posed, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:
@@ -358,41 +350,32 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     if not views:
         raise InputError("items must hold at least one view", param="items")
     fitters = _fitters_for(fitter, views)
-    starts, left_out = _first_fits(fitters, views)
-    names = tuple(str(v.name) for v in views)
-    for name, why in left_out.items():
-        warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
-    good = {k: st for k, st in enumerate(starts) if st is not None and names[k] not in left_out}
-    if not good:
-        raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
-                         param="items")
-    ks = fitter.model.n_shape_units
-    cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
-    results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], st)
-                                       for k, st in enumerate(starts)]
-    terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
-    s0 = np.mean([st.p[cols] for st in good.values()], axis=0)
-    final = dict(good)  # the one view's own fit is the answer
     with fitter._one_blas_thread():  # small matrices: threads only cost
+        starts, left_out = _first_fits(fitters, views)
+        names = tuple(str(v.name) for v in views)
+        for name, why in left_out.items():
+            warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
+        good = {k: st for k, st in enumerate(starts) if st is not None and names[k] not in left_out}
+        if not good:
+            raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
+                             param="items")
+        ks = fitter.model.n_shape_units
+        cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
+        results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], _checked(
+            fitters[k], st)) for k, st in enumerate(starts)]
         if len(good) > 1:
+            terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
             full = np.zeros(ks)
-            full[cols] = shape_step(terms, s0)
+            full[cols] = shape_step(terms, np.mean([st.p[cols] for st in good.values()], axis=0))
             final = {k: _refit(fitters[k], st, full) for k, st in good.items()}
-        se = shape_standard_error(_final_terms(fitters, final, cols, len(good)), len(cols))
-    for k, st in final.items():
-        results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
+        else:  # the one view's own fit is the answer
+            final = {k: _checked(fitters[k], st) for k, st in good.items()}
+        se = shape_standard_error([(st, fitters[k].setup().free) for k, st in final.items()], cols, ks)
+        for k, st in final.items():
+            results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
     return PersonFit(shape, shape_err, tuple(results), names, left_out)
-
-
-def _final_terms(fitters: list, final: dict, cols: np.ndarray, n: int) -> list[_ViewTerms]:
-    """The views' terms at their final fits in the shape ``cols`` and each view's expression."""
-    out = []
-    for k, st in final.items():
-        setup = fitters[k].setup()
-        out.append(_ViewTerms(fitters[k], st, np.r_[cols, setup.free[setup.free >= setup.n_shape]], 1.0 / n))
-    return out
 
 
 def spread_views(results, n: int) -> list[int]:
@@ -400,8 +383,9 @@ def spread_views(results, n: int) -> list[int]:
     expression: greedy farthest-point sampling from the first, on the yaw, pitch, roll (degrees,
     0 without a head pose) and action units, each standardised over the results.
 
+    >>> from types import SimpleNamespace
     >>> class R:  # a stand-in FitResult: no head pose, one action unit
-    ...     def __init__(self, a): self.parameters, self.pose = _Params(np.zeros(0), np.array([a])), None
+    ...     def __init__(self, a): self.parameters, self.pose = SimpleNamespace(a=np.array([a])), None
     >>> spread_views([R(0.0), R(0.1), R(1.0), R(0.5)], 3)
     [0, 2, 3]
     """
