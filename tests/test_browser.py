@@ -132,6 +132,14 @@ def test_the_photo_page_loads_fast_without_errors_and_shows_the_mesh_in_the_face
     assert _mesh_pixels(photo_page.canvas("mesh-view")).mean() > 0.01   # and the mesh alone
 
 
+def test_the_units_the_landmarks_leave_undetermined_are_marked(photo_page, einstein):
+    """ibug68 cannot tell "Eyebrows vertical position" (SU1) from the brow FAPs: its slider says so."""
+    assert "Eyebrows vertical position" in einstein[1].result.parameters.undetermined
+    label = photo_page.page.locator("label[for=unit-s-SU1]")
+    assert "not determined" in label.text_content() and "undetermined" in label.get_attribute("class")
+    assert "not determined" not in photo_page.page.locator("label[for=unit-a-AUV11]").text_content()
+
+
 def test_the_jaw_drop_slider_changes_the_mouth_region_only(photo_page, einstein, model):
     page, face = photo_page.page, einstein[1]
     before = photo_page.canvas("photo-view")

@@ -54,7 +54,8 @@ def _frame_data(frame: ViewFrame, scale: float) -> dict[str, Any]:
             "s": _round(frame.shape), "a": _round(frame.animation),
             "P": None if P is None else _round(P), "R": _round(frame.rotation),
             "pose_deg": None if frame.pose_deg is None else [round(float(x), 3) for x in frame.pose_deg],
-            "e_flip": frame.e_flip, "error_px": None if frame.error_px is None else float(f"{frame.error_px:.4g}")}
+            "e_flip": frame.e_flip, "error_px": None if frame.error_px is None else float(f"{frame.error_px:.4g}"),
+            "undetermined": list(frame.undetermined)}
 
 
 def page_data(scene: Scene, model: CandideModel) -> dict[str, Any]:

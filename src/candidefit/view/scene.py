@@ -37,7 +37,8 @@ class ViewFrame:
     """One shown state of the face (a photo's face or a video frame): ``shape``, ``animation`` (Eq. 1,
     NaN-free), the 3×4 ``projection`` to image pixels (None without a face or pose), the head's
     ``rotation`` (``R_FRONTAL`` without one), ``pose_deg``, ``e_flip``, ``error_px``, ``time_s``,
-    ``label`` and which of the scene's frame images is under it (``image``; None: the background)."""
+    ``label``, which of the scene's frame images is under it (``image``; None: the background) and the
+    short ids of the units the landmarks leave ``undetermined`` (the result's, marked on the sliders)."""
 
     shape: np.ndarray
     animation: np.ndarray
@@ -49,6 +50,7 @@ class ViewFrame:
     time_s: float | None
     label: str
     image: int | None = None
+    undetermined: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,7 +161,8 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
                       rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
                       pose_deg=None if pose is None else _euler(pose.R),
                       e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
-                      time_s=None, label=f"face {face % len(faces)}")
+                      time_s=None, label=f"face {face % len(faces)}",
+                      undetermined=_slider_ids(result.parameters.undetermined, model))
     size = doc.get("image_size", d.get("image_size"))
     image_size = None if size is None else (int(size[0]), int(size[1]))
     notes = [] if result.finite else [_not_finite_note(result)]
@@ -169,6 +172,12 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         if background is None:
             notes.append(f"the photo {doc['image']} was not found")
     return _with_background(Scene(shown_path(path.name), "photo", (frame,), image_size), background, notes, strict)
+
+
+def _slider_ids(units: tuple[str, ...], model: CandideModel) -> tuple[str, ...]:
+    """The page's ids of result unit ids: a shape unit by its name becomes ``SU{k}``."""
+    shape = {name: f"SU{k}" for k, name in enumerate(model.shape_unit_names)}
+    return tuple(shape.get(u, u) for u in units)
 
 
 def _not_finite_note(result: Any) -> str:

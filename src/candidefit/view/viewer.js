@@ -232,7 +232,7 @@
       out.htmlFor = id;
       input.addEventListener("input", () => { values[k] = Number(input.value); out.textContent = fmt(values[k], 2); draw(); });
       container.append(label, input, out);
-      sliders[kind].push([input, out]);
+      sliders[kind].push([input, out, label, group.ids[k], label.textContent]);
     });
   }
 
@@ -240,6 +240,19 @@
     for (const kind of ["s", "a"]) {
       const values = kind === "s" ? state.s : state.a;
       sliders[kind].forEach(([input, out], k) => { input.value = values[k]; out.textContent = fmt(values[k], 2); });
+    }
+  }
+
+  // a unit the landmarks leave undetermined (its standard error above its typical range): marked, its value the prior's
+  function markUndetermined(ids) {
+    const off = new Set(ids || []);
+    for (const kind of ["s", "a"]) {
+      for (const [input, out, label, id, text] of sliders[kind]) {
+        const u = off.has(id);
+        label.classList.toggle("undetermined", u); out.classList.toggle("undetermined", u);
+        label.textContent = u ? text + " (not determined)" : text;
+        label.title = u ? text + ": not determined by these landmarks for this face" : text;
+      }
     }
   }
 
@@ -259,6 +272,7 @@
     $("info-image").textContent = own === null ? (FRAMES.length ? "–" : (D.image ? "the photo" : "–"))
       : "video frame " + own + (f.label === "frame " + own ? "" : " (the nearest embedded one)");
     syncSliders();
+    markUndetermined(f.undetermined);
     draw();
   }
 
