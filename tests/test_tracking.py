@@ -22,10 +22,12 @@ from candidefit.photo.pipeline import FaceFit, FrameStart, fit_image
 from candidefit.photo.tracking import TrackOptions, track_video
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
+    WARM_ITERATIONS,
     WARM_START_LEAK,
     RedetectionPolicy,
     WarmStartGuard,
     fit_tracked_frame,
+    warm_options,
     warm_start_point,
 )
 from videos import (
@@ -168,6 +170,40 @@ def test_rejected_warm_start_is_refitted_cold(annotated_face, model):
     assert (warm, reason) == (True, None)
     fit, warm, reason = fit_tracked_frame(frame, det, model, opts, None, WarmStartGuard())
     assert (warm, reason) == (False, None)  # nothing to start from: cold, not a rejection
+
+
+def test_warm_fit_runs_a_fixed_number_of_iterations(annotated_face, model):
+    """A warm-started fit runs WARM_ITERATIONS outer iterations (no tol stop after 2 or 3, which moved
+    the eyes-closed reading more than a blink: docs/tracking.md), reported as converged without the
+    not_converged warning; the cold fit keeps the caller's tol."""
+    assert (warm_options(FitOptions()).tol, warm_options(FitOptions()).max_iterations) == (0.0, WARM_ITERATIONS)
+    assert warm_options(FitOptions(max_iterations=2)).max_iterations == 2
+    frame = np.zeros((1024, 1280, 3), dtype=np.uint8)
+    det = FixedDetector(annotated_face.landmarks)
+    fit, warm, _ = fit_tracked_frame(frame, det, model, FitOptions(), annotated_face.result, WarmStartGuard())
+    r = fit.faces[0].result
+    assert warm and r.diagnostics.iterations == WARM_ITERATIONS and r.options.tol == 0.0
+    assert r.diagnostics.converged and "not_converged" not in [w.code for w in r.warnings]
+    cold = fit_tracked_frame(frame, det, model, FitOptions(), None, WarmStartGuard())[0].faces[0].result
+    assert cold.options.tol == FitOptions().tol
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("detector, clip, least", [("dlib", "single_face", 90.0),
+                                                   ("dlib", "WolfgangLanger_Pexels", 90.0),
+                                                   ("mediapipe", "single_face", 90.0),
+                                                   ("mediapipe", "WolfgangLanger_Pexels", 85.0)])
+def test_blinks_raise_eyes_closed(model, detector, clip, least):
+    """The real clips of ../shared/videos tracked with the defaults: the eyes-closed reading (AUV6) rises
+    on the blink frames (lid gap below half its median) against their neighbours (measured: 100%,
+    96.3%, 100%, 89.6%; with the tol stop of the warm fit 100%, 51.9%, 100%, 89.8%:
+    docs/research/unit_semantics.md "Blinks")."""
+    pytest.importorskip("dlib" if detector == "dlib" else "mediapipe")
+    from candidefit.evaluation.semantics import _clip_rows, clip_semantics
+    from candidefit.photo.detectors import detector_scheme
+
+    blinks = clip_semantics(_clip_rows(clip, detector, model), model, detector_scheme(detector))["blinks"]
+    assert blinks["blink_frames"] >= 3 and blinks["raised_pct"] >= least, blinks
 
 
 def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face):

@@ -21,7 +21,8 @@ from candidefit.model.candide import CandideModel
 from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, _landmarks_box, fit_image
 
 __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
-           "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK"]
+           "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK", "WARM_ITERATIONS",
+           "warm_options"]
 
 
 class ExponentialSmoother:
@@ -56,6 +57,28 @@ DETECT_EVERY_DEFAULT = 30
 #: Fraction ``κ`` of the previous frame's action parameters dropped from a warm start
 #: (``a₀ = (1 − κ)·a_prev``); see :func:`warm_start_point`.
 WARM_START_LEAK = 0.1
+
+
+#: Outer iterations of every warm-started fit, with no ``tol`` stop: whether it stopped after 2 or 3
+#: moved the eyes-closed reading more than a blink did (docs/tracking.md; 5: measured frontier of
+#: blinks against the still face, docs/research/unit_semantics.md "Blinks").
+WARM_ITERATIONS = 5
+
+
+def warm_options(options: FitOptions) -> FitOptions:
+    """The options of a warm-started fit: :data:`WARM_ITERATIONS` outer iterations (at most
+    ``options.max_iterations``), stopping early only when the cost no longer falls."""
+    return replace(options, tol=0.0, max_iterations=min(options.max_iterations, WARM_ITERATIONS))
+
+
+def _ran_its_iterations(fit: ImageFit) -> ImageFit:
+    """A warm fit that ran its :data:`WARM_ITERATIONS` as planned: converged, no ``not_converged`` warning."""
+    if not fit.faces or fit.faces[0].result.diagnostics.converged or not fit.faces[0].result.finite:
+        return fit
+    r = fit.faces[0].result
+    r = replace(r, diagnostics=replace(r.diagnostics, converged=True),
+                warnings=tuple(w for w in r.warnings if w.code != "not_converged"))
+    return replace(fit, faces=(replace(fit.faces[0], result=r), *fit.faces[1:]))
 
 
 @dataclass(frozen=True)
@@ -323,15 +346,17 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
         previous = guard.anchor
     start = replace(start, initial=warm_start_point(previous, leak) if previous is not None else None,
                     fitters=fitters)
+    opts = warm_options(options) if start.initial is not None else options
     if box is None:
-        fit = fit_image(frame, detector, model=model, options=options, search=FaceSearch(min_score=min_score),
+        fit = fit_image(frame, detector, model=model, options=opts, search=FaceSearch(min_score=min_score),
                         start=start)
     else:
-        fit = _fit_in_box(frame, detector, box, model, options, start)
+        fit = _fit_in_box(frame, detector, box, model, opts, start)
     if not fit.faces or start.initial is None:
         if fit.faces and guard is not None:
             guard.anchor = fit.faces[0].result
         return fit, False, None
+    fit = _ran_its_iterations(fit)
     reason = guard.rejection(fit.faces[0]) if guard is not None else None
     if reason is None:
         return fit, True, None
