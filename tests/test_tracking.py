@@ -19,7 +19,7 @@ from candidefit.geometry.rotations import rotation_from_euler
 from candidefit.io.landmarks import read_landmarks
 from candidefit.photo.detect import Detection, landmarks_box
 from candidefit.photo.pipeline import FaceFit, FrameStart, fit_image
-from candidefit.photo.tracking import TrackOptions, track_video
+from candidefit.photo.tracking import SHAPE_SETTLE_FRAMES, TrackOptions, track_video
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
     WARM_ITERATIONS,
@@ -81,8 +81,10 @@ def test_warm_start_stays_with_cold_fits(tracked, photo, motion):
     warm, cold, vertices, face_size, (w, h) = tracked[photo, motion]
     assert warm.n_frames == cold.n_frames == N_FRAMES
     assert warm.n_found == cold.n_found == N_FRAMES
-    # every frame after the first is warm-started and accepted; --no-warm-start fits all cold
-    assert [r["warm_start"] for r in warm.rows] == [False] + [True] * (N_FRAMES - 1)
+    # cold until the shape is fixed and on the frame after (the anchor), then warm-started and accepted;
+    # --no-warm-start fits all cold
+    cold_frames = SHAPE_SETTLE_FRAMES + 1
+    assert [r["warm_start"] for r in warm.rows] == [False] * cold_frames + [True] * (N_FRAMES - cold_frames)
     assert warm.warm_start_rejected == [] and warm.summary()["warm_start_rejected"] == 0
     assert not any(r["warm_start"] for r in cold.rows) and cold.summary()["frames_warm_started"] == 0
     # yaw, pitch and roll within 3 degrees of the cold per-frame fit on EVERY frame
@@ -192,12 +194,12 @@ def test_warm_fit_runs_a_fixed_number_of_iterations(annotated_face, model):
 @pytest.mark.parametrize("detector, clip, least", [("dlib", "single_face", 90.0),
                                                    ("dlib", "WolfgangLanger_Pexels", 90.0),
                                                    ("mediapipe", "single_face", 90.0),
-                                                   ("mediapipe", "WolfgangLanger_Pexels", 85.0)])
+                                                   ("mediapipe", "WolfgangLanger_Pexels", 90.0)])
 def test_blinks_raise_eyes_closed(model, detector, clip, least):
     """The real clips of ../shared/videos tracked with the defaults: the eyes-closed reading (AUV6) rises
     on the blink frames (lid gap below half its median) against their neighbours (measured: 100%,
-    96.3%, 100%, 89.6%; with the tol stop of the warm fit 100%, 51.9%, 100%, 89.8%:
-    docs/research/unit_semantics.md "Blinks")."""
+    94.0%, 100%, 93.1%; with the tol stop of the warm fit and warm settle frames 100%, 51.9%, 100%,
+    89.8%: docs/research/unit_semantics.md "Blinks")."""
     pytest.importorskip("dlib" if detector == "dlib" else "mediapipe")
     from candidefit.evaluation.semantics import _clip_rows, clip_semantics
     from candidefit.photo.detectors import detector_scheme
@@ -246,8 +248,9 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
     img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
     img = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
     clip = shifted_clip(img, 4, tmp_path / "clip.avi")
-    for flag, warm in (("--warm-start", 3), ("--no-warm-start", 0)):
-        r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / flag), "--json", "--no-video", flag])
+    for flag, warm in (("--warm-start", 2), ("--no-warm-start", 0)):
+        r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / flag), "--json", "--no-video", flag,
+                                     "--settle-frames", "1"])
         assert r.exit_code == 0, r.output
         summary = json.loads(r.stdout)
         assert summary["frames"] == summary["frames_with_face"] == 4
@@ -256,7 +259,7 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
 
         with open(tmp_path / flag / "clip_track.csv", newline="") as fh:
             col = [row["warm_start"] for row in csv.DictReader(fh)]
-        assert col == ["False"] + ["True" if warm else "False"] * 3
+        assert col == ["False", "False"] + ["True" if warm else "False"] * 2  # frame 1: the anchor, fixed shape
     # without --json the bar is drawn on stderr (the command's callback), counting to 4 of 4 (FORCE_COLOR: rich
     # takes the captured stderr for a terminal; a log file gets plain lines, tests/test_cli_ux.py)
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bar"), "--no-video"],
@@ -268,8 +271,9 @@ def test_cli_track_no_warm_start(shared_dir, tmp_path):
 
 
 def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model, tmp_path, monkeypatch):
-    """A guard that rejects frame 2's warm start: that frame is fitted cold, its row says so,
-    and the summary and the warnings count it."""
+    """A guard that rejects frame 3's warm start (the second; frames 0 and 1 are cold: the shape
+    fixed after one frame, then the anchor): that frame is fitted cold, its row says so, and the
+    summary and the warnings count it."""
     pytest.importorskip("cv2")
     import candidefit.photo.tracking as tracking
 
@@ -281,17 +285,17 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
             return "fit error" if len(calls) == 2 else None
 
     monkeypatch.setattr(tracking, "WarmStartGuard", _RejectSecond)
-    frames = [np.zeros((1024, 1280, 3), np.uint8) + k for k in range(4)]
+    frames = [np.zeros((1024, 1280, 3), np.uint8) + k for k in range(5)]
     clip = write_video(frames, tmp_path / "clip.avi")
     res = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "out", model=model,
-                      track=TrackOptions(write_video=False))
-    assert [r["warm_start"] for r in res.rows] == [False, True, False, True]
-    assert res.warm_start_rejected == [(2, "fit error")]
+                      track=TrackOptions(write_video=False, settle_frames=1))
+    assert [r["warm_start"] for r in res.rows] == [False, False, True, False, True]
+    assert res.warm_start_rejected == [(3, "fit error")]
     s = res.summary()
-    assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [2])
+    assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [3])
     assert s["options"] == FitOptions().validated().to_dict()  # how the frames were fitted
     assert json.loads(Path(res.files["json"]).read_text())["options"] == s["options"]
-    assert any("warm start rejected on 1 of 4 frames (fit error)" in w for w in res.warnings)
+    assert any("warm start rejected on 1 of 5 frames (fit error)" in w for w in res.warnings)
 
 
 def test_progress_callback_counts_every_frame_without_rich(annotated_face, model, tmp_path, monkeypatch):
@@ -441,12 +445,12 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
     clip = write_video(_textured_frames(10), tmp_path / "still.avi")
     det = _CountingBoxDetector(annotated_face.landmarks)
     res = track_video(clip, det, tmp_path / "every4", model=model,
-                      track=TrackOptions(write_video=False, detect_every=4))
+                      track=TrackOptions(write_video=False, detect_every=4, settle_frames=1))
     assert det.detected == [0, 4, 8] and det.placed == 7
     assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
     s = res.summary()
     assert (s["detect_every"], s["frames_detected"], s["redetected_frames"], s["frames_with_face"]) == (4, 3, [], 10)
-    assert all(r["warm_start"] for r in res.rows[1:]) and res.warm_start_rejected == []
+    assert [r["warm_start"] for r in res.rows] == [False, False] + [True] * 8 and res.warm_start_rejected == []
     assert set(s["timing"]["seconds"]) == {"detection", "landmarks", "fit", "total"}
     assert s["timing"]["frames_per_second"]["total"] > 0
     # tracked frames: the box of their landmarks as the detection's sat around them, no score
@@ -455,7 +459,7 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
     # every frame the same landmarks: the poses are those of detect_every=1, which never tracks
     det1 = _CountingBoxDetector(annotated_face.landmarks)
     every1 = track_video(clip, det1, tmp_path / "every1", model=model,
-                         track=TrackOptions(write_video=False, detect_every=1))
+                         track=TrackOptions(write_video=False, detect_every=1, settle_frames=1))
     assert det1.detected == list(range(10)) and det1.placed == 0
     assert every1.summary()["frames_detected"] == 10
     np.testing.assert_allclose(_poses(res), _poses(every1), atol=1e-9)

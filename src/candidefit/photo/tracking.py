@@ -51,7 +51,8 @@ class TrackOptions:
     """How :func:`track_video` tracks and what it writes.
 
     ``settle_frames``: frames with a face whose median shape is then fixed (``share_shape``);
-    ``warm_start``: start each fit from the previous frame's; ``smooth``: α in (0, 1] of the
+    ``warm_start``: once the shape is fixed, start each fit from the last cold fit (the frames
+    until then and the first with the fixed shape are fitted cold, docs/tracking.md); ``smooth``: α in (0, 1] of the
     :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face detection
     to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``: ``'long'`` or
     ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
@@ -344,6 +345,7 @@ class _FrameLoop:
         pool = self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
         if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
             self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
+            self.guard.anchor = None  # the next frame is fitted cold with this shape: the new anchor
         self.stages["total"] = time.perf_counter() - self.t_start
 
     def _joint(self) -> np.ndarray:
@@ -361,7 +363,9 @@ class _FrameLoop:
     def _fit(self, index: int, frame: np.ndarray) -> tuple[ImageFit, bool, str | None, bool]:
         """One frame, tracked in the policy's box or detected (also when the tracked face is lost);
         :func:`fit_tracked_frame`'s three values and whether the frame was detected."""
-        policy, previous = self.policy, self.previous if self.warm_start else None
+        settled = self.fixed_shape is not None or self.settle_frames is None  # cold until the shape is fixed
+        warm = self.warm_start and settled and self.guard.anchor is not None
+        policy, previous = self.policy, self.previous if warm else None
         box, lost = policy.tracking_box(index, frame)
         if lost is not None:
             self.redetected.append((index, lost))
