@@ -191,21 +191,20 @@ def test_warm_fit_runs_a_fixed_number_of_iterations(annotated_face, model):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("detector, clip, least", [("dlib", "single_face", 90.0),
-                                                   ("dlib", "WolfgangLanger_Pexels", 90.0),
-                                                   ("mediapipe", "single_face", 90.0),
-                                                   ("mediapipe", "WolfgangLanger_Pexels", 90.0)])
-def test_blinks_raise_eyes_closed(model, detector, clip, least):
+@pytest.mark.parametrize("detector", ["dlib", "mediapipe"])
+@pytest.mark.parametrize("clip", ["single_face", "WolfgangLanger_Pexels"])
+def test_blinks_raise_eyes_closed(model, detector, clip):
     """The real clips of ../shared/videos tracked with the defaults: the eyes-closed reading (AUV6) rises
-    on the blink frames (lid gap below half its median) against their neighbours (measured: 100%,
-    94.0%, 100%, 93.1%; with the tol stop of the warm fit and warm settle frames 100%, 51.9%, 100%,
-    89.8%: docs/research/unit_semantics.md "Blinks")."""
+    on >= 90% of the blink frames (lid gap below half its median) against their neighbours, never late
+    by more than a frame (measured: single_face 100% both, Wolfgang 94.0% dlib, 95.9% MediaPipe; with
+    the warm fit's tol stop and warm settle frames 51.9% and 89.8%: docs/research/unit_semantics.md)."""
     pytest.importorskip("dlib" if detector == "dlib" else "mediapipe")
     from candidefit.evaluation.semantics import _clip_rows, clip_semantics
     from candidefit.photo.detectors import detector_scheme
 
     blinks = clip_semantics(_clip_rows(clip, detector, model), model, detector_scheme(detector))["blinks"]
-    assert blinks["blink_frames"] >= 3 and blinks["raised_pct"] >= least, blinks
+    assert blinks["blink_frames"] >= 3 and blinks["raised_pct"] >= 90.0, blinks
+    assert blinks["max_abs_lag"] <= 1, blinks["lags"]  # measured: every lag 0
 
 
 def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face):

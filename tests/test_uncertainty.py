@@ -134,8 +134,8 @@ def _still_tracks(model, shared_dir, tmp_path, detector: str, photo: str = "eins
 @pytest.mark.slow
 def test_still_face_warm_start_stays_within_two_se(model, shared_dir, tmp_path):
     """dlib (the same landmarks on every frame of a still clip): over 100 frames with the warm start
-    every determined unit within ±2 SE of the same frame's cold fit (measured: 0.85 SE on einstein, 1.28
-    obama, 1.51 biden; 0.76, 1.50, 1.72 with the warm fit's tol stop and warm settle frames)."""
+    every determined unit within ±2 SE of the same frame's cold fit (measured: 0.66 SE on einstein, 1.13
+    obama, 1.35 biden; 0.76, 1.50, 1.72 with the warm fit's tol stop and warm settle frames)."""
     pytest.importorskip("dlib")
     _, _, z = _still_tracks(model, shared_dir, tmp_path, "dlib")
     assert z.max() <= 2.0, z.max()
@@ -144,8 +144,8 @@ def test_still_face_warm_start_stays_within_two_se(model, shared_dir, tmp_path):
 @pytest.mark.slow
 def test_still_face_mediapipe_warm_start_does_not_accumulate(model, shared_dir, tmp_path):
     """MediaPipe on a still clip (its landmarks change on identical frames): the warm start from the
-    last cold fit keeps every unit within 2 SE of its frame's cold fit (measured 0.93 on einstein, 0.94
-    obama, 0.62 biden; 1.55, 1.33, 0.65 before the settle frames were fitted cold) and "eyes closed"
+    last cold fit keeps every unit within 2 SE of its frame's cold fit (measured 0.55 on einstein, 0.91
+    obama, 0.37 biden; 1.55, 1.33, 0.65 before the settle frames were fitted cold) and "eyes closed"
     within the cold fits' range ± 1 SE; the warm start chained from the previous frame (before)
     drifted 19-52 SE, "eyes closed" up to 1.9 (cold 0.09-0.41; docs/research/uncertainty.md)."""
     pytest.importorskip("mediapipe")

@@ -54,9 +54,9 @@ class ExponentialSmoother:
 DETECT_EVERY_DEFAULT = 30
 
 
-#: Fraction ``κ`` of the previous frame's action parameters dropped from a warm start
-#: (``a₀ = (1 − κ)·a_prev``); see :func:`warm_start_point`.
-WARM_START_LEAK = 0.1
+#: Fraction ``κ`` of the anchor's action parameters dropped from a warm start (``a₀ = (1 − κ)·a``,
+#: :func:`warm_start_point`; 0.3: docs/research/unit_semantics.md "Blinks").
+WARM_START_LEAK = 0.3
 
 
 #: Outer iterations of every warm-started fit, with no ``tol`` stop: whether it stopped after 2 or 3
