@@ -324,8 +324,8 @@ def track(
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
     identity: str | None = typer.Option(None, "--identity", help="How the shape is fixed: auto, frames:N or a fit "
                                         "JSON FILE (default: the median of the settle frames' shapes)."),
-    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each fit from the previous "
-                                    "frame's (checked)."),
+    warm_start: bool = typer.Option(True, "--warm-start/--no-warm-start", help="Start each fit from the last cold "
+                                    "fit's (checked)."),
     detect_every: int = typer.Option(30, "--detect-every", min=1, help="Detect every N frames while the face is "
                                      "tracked (at once when lost)."),  # = warmstart.DETECT_EVERY_DEFAULT
     video_out: bool = typer.Option(True, "--video/--no-video", help="Write the overlay video."),
