@@ -51,17 +51,17 @@ class TrackOptions:
     """How :func:`track_video` tracks and what it writes.
 
     ``settle_frames``: frames with a face whose median shape is then fixed (``share_shape``);
-    ``warm_start``: once the shape is fixed, start each fit from the last cold fit (the frames
-    until then and the first with the fixed shape are fitted cold, docs/tracking.md); ``smooth``: α in (0, 1] of the
-    :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face detection
-    to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``: ``'long'`` or
-    ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
-    ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the
-    video's stem); ``manifest``: keys written into ``NAME_track.json``; ``identity``: how the
-    shape is fixed: the median of the first ``settle_frames`` frames' shapes (None), their joint
-    fit (``"joint"``), the joint fit of ``settle_frames`` keyframes far apart in pose and
-    expression among the first :data:`AUTO_POOL` × ``settle_frames`` (``"auto"``), or this shape
-    (14 numbers) from the first frame.
+    ``warm_start``: once the shape is fixed, start each fit from the last cold fit (the frames until
+    then and the first with the fixed shape are fitted cold, docs/tracking.md); ``smooth``: α in (0,
+    1] of the :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face
+    detection to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``:
+    ``'long'`` or ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
+    ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the video's
+    stem); ``manifest``: keys written into ``NAME_track.json``; ``identity``: how the shape is
+    fixed: the median of the first ``settle_frames`` frames' shapes (None), their joint fit
+    (``"joint"``), the joint fit of ``settle_frames`` keyframes far apart in pose and expression
+    among the first :data:`AUTO_POOL` × ``settle_frames`` (``"auto"``), or this shape (14 numbers)
+    from the first frame.
 
     >>> TrackOptions(settle_frames=2).warm_start
     True
