@@ -78,3 +78,89 @@ def test_track_and_batch_rows_share_the_pose_and_fit_columns(model, given):
     for c in RESULT_COLUMNS:
         assert track[c] == batch[c] == values[c], c
     assert all(np.isfinite(values[c]) for c in ("yaw_deg", "tz", "scale_or_focal"))
+
+
+# ------------------------------------------------------------------------------------------
+# The frames' sanity-check warnings in the track table, its manifest and track --json
+# ------------------------------------------------------------------------------------------
+
+def test_frame_row_has_the_face_warning_codes_once_each(model, given):
+    from dataclasses import replace
+
+    from candidefit.fit.checks import FitWarning
+    from candidefit.photo.rows import table_columns
+
+    face = given.faces[0]
+    codes = (FitWarning("pose_unreliable", "x"), FitWarning("mesh_folded", "2"), FitWarning("pose_unreliable", "y"))
+    warned = replace(face, result=replace(face.result, warnings=codes))
+    assert frame_row(model, 0, 0.0, warned)["warnings"] == "pose_unreliable; mesh_folded"
+    assert frame_row(model, 0, 0.0, None)["warnings"] == ""
+    assert table_columns(model)[-1] == "warnings" and list(frame_row(model, 0, 0.0, None)) == table_columns(model)
+    rows, cols = short_table(model, [frame_row(model, 0, 0.0, warned)])
+    assert cols[-80:] == [c for c in table_columns(model) if c.endswith("_se")] + ["warnings"]
+    assert rows[0]["warnings"] == "pose_unreliable; mesh_folded" and cols[:-80] == short_columns(model)
+
+
+class _OutsideOnFrame2:
+    """The annotated face in every frame, moved 3000 px right (outside the image) in frame 2 (the
+    frame whose pixels are 2 · 40)."""
+
+    def __init__(self, landmarks):
+        self.landmarks = np.asarray(landmarks, dtype=float)
+
+    def detect(self, image):
+        from candidefit.photo.detect import Detection, landmarks_box
+
+        lm = self.landmarks + ([3000.0, 0.0] if round(float(image.mean()) / 40) == 2 else 0.0)
+        return [Detection(tuple(landmarks_box(lm)), lm, "ibug68", 1.0)]
+
+
+@pytest.fixture(scope="module")
+def warned_clip(shared_dir, tmp_path_factory):
+    """A 4-frame clip (frame k all pixels 40·k) and a detector whose face of frame 2 lies outside it."""
+    pytest.importorskip("cv2")
+    from videos import write_video
+
+    clip = write_video([np.zeros((1024, 1280, 3), np.uint8) + 40 * k for k in range(4)],
+                       tmp_path_factory.mktemp("warned") / "clip.avi")
+    return clip, _OutsideOnFrame2(read_landmarks(shared_dir / "images" / "image_0010.pts"))
+
+
+@pytest.mark.parametrize("columns", ["long", "short"])
+def test_track_table_and_manifest_name_the_frames_warnings(model, warned_clip, tmp_path, columns):
+    import csv
+
+    from candidefit.photo.openface import openface_columns
+    from candidefit.photo.tracking import TrackOptions, track_video
+
+    clip, detector = warned_clip
+    res = track_video(clip, detector, tmp_path, model=model,
+                      track=TrackOptions(write_video=False, columns=columns, openface=True))
+    assert [r["warnings"] for r in res.rows] == ["", "", "landmarks_outside_image", ""]
+    with open(tmp_path / "clip_track.csv", encoding="utf-8", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert [r["warnings"] for r in table] == ["", "", "landmarks_outside_image", ""]
+    manifest = json.loads((tmp_path / "clip_track.json").read_text())
+    assert manifest["frame_warnings"] == {"landmarks_outside_image": [2]} and manifest["frames_with_warnings"] == 1
+    assert res.summary()["frame_warnings"] == manifest["frame_warnings"]
+    assert manifest["outputs"]["openface"] == str(tmp_path / "clip_track.openface.csv")
+    header = (tmp_path / "clip_track.openface.csv").read_text().splitlines()[0].split(", ")
+    assert header == openface_columns("ibug68") and "warnings" not in header  # OpenFace's columns only
+    pq = pytest.importorskip("pyarrow.parquet")
+    t = pq.read_table(tmp_path / "clip_track.parquet")
+    assert t.column_names[-1] == "warnings" and str(t.schema.field("warnings").type) == "string"
+    assert t.column("warnings").to_pylist() == ["", "", "landmarks_outside_image", ""]
+
+
+def test_cli_track_json_and_warning_line_name_the_frames_warnings(model, warned_clip, tmp_path, capsys,
+                                                                   monkeypatch):
+    from candidefit.cli.app import main
+
+    clip, detector = warned_clip
+    monkeypatch.setattr("candidefit.photo.detectors.make_detector", lambda *a, **k: detector)
+    assert main(["track", str(clip), "--no-video", "--no-progress", "--json", "-o", str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    d = json.loads(out)
+    assert d["frame_warnings"] == {"landmarks_outside_image": [2]} and d["frames_with_warnings"] == 1
+    assert err.splitlines() == [f"candidefit: warning: {clip}: sanity-check warnings on 1 of 4 frames "
+                                "(landmarks_outside_image 1)"]

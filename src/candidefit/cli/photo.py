@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -401,12 +400,11 @@ class _TrackJob(_Tally):
             if note is not None:
                 warning_line(f"{video}: {note}")
                 entry["notes"] = [note]
-            counts: Counter = Counter()
             if self.entries:  # a fresh tracker for every video
                 self.detector = self.new_detector()
-            res = self._track(video, name, counts, entry)
+            res = self._track(video, name, entry)
             entry.update(_track_entry(res))
-            self._check(video, res, counts)
+            self._check(video, res)
             self.n_ok += 1
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
@@ -419,8 +417,8 @@ class _TrackJob(_Tally):
             entry["error"] = str(exc)
         self.entries.append(entry)
 
-    def _track(self, video: Path, name: str, counts: Counter, entry: dict):
-        """:func:`candidefit.photo.tracking.track_video` of one video, its frames' warnings counted in ``counts``."""
+    def _track(self, video: Path, name: str, entry: dict):
+        """:func:`candidefit.photo.tracking.track_video` of one video."""
         from candidefit.photo.live import open_source
         from candidefit.photo.tracking import track_video
 
@@ -428,34 +426,29 @@ class _TrackJob(_Tally):
             manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=manifest),
-                               progress=bar if self.progress else None, on_frame=self._on_frame(counts),
+                               progress=bar if self.progress else None, on_frame=self._on_frame(),
                                frames=None if self.source is None else open_source(self.source))
 
-    def _on_frame(self, counts: Counter) -> Callable[[int, object], None]:
-        """The per-frame callback: count the frame's warnings; live (``--source``, no ``--json``)
-        also one line per frame instead of the bar."""
+    def _on_frame(self) -> Callable[[int, object], None] | None:
+        """The per-frame callback live (``--source``, no ``--json``): one line per frame instead of the bar."""
         from candidefit.photo.live import pose_line
 
-        live, names = self.source is not None and not self.json_out, self.model.animation_unit_names
-
-        def on_frame(index, face):
-            codes = {w.code for w in face.result.warnings} if face is not None else set()
-            if codes:  # key '': the frames with any
-                counts.update(codes | {""})
-            if live:
-                stdout_line(pose_line(index, face, names))
-
-        return on_frame
+        names = self.model.animation_unit_names
+        if self.source is None or self.json_out:
+            return None
+        return lambda index, face: stdout_line(pose_line(index, face, names))
 
     @staticmethod
-    def _check(video: Path, res, counts: Counter) -> None:
-        """The warning lines of a tracked video; an interrupted one re-raises the interruption,
-        one without any face is an error (its table is written)."""
+    def _check(video: Path, res) -> None:
+        """The warning lines of a tracked video (the frames' sanity checks counted by code); an
+        interrupted one re-raises the interruption."""
+        from candidefit.photo.rows import frame_warnings
         from candidefit.util.signals import Interrupted
 
-        if counts:
-            warning_line(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
-                         + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
+        by_code = frame_warnings(res.rows)
+        if by_code:
+            warning_line(f"{video}: sanity-check warnings on {sum(1 for r in res.rows if r.get('warnings'))} of "
+                         f"{res.n_frames} frames (" + ", ".join(f"{c} {len(f)}" for c, f in by_code.items()) + ")")
         for w in res.warnings:
             warning_line(w)
         if not res.complete:

@@ -81,10 +81,10 @@ def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, A
 
 
 def short_table(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> tuple[list[dict], list[str]]:
-    """The rows of a long table under the short names, and the short columns; the units'
-    ``<short id>_se`` columns, already short, kept as they are."""
+    """The rows of a long table under the short names, and the short columns; the columns after the
+    units (``<short id>_se``, ``warnings``), named alike in both namings, kept as they are."""
     names = dict(short_column_names(model))
-    names.update({c: c for c in (rows[0] if rows else ()) if c.endswith("_se")})
+    names.update({c: c for c in (rows[0] if rows else ()) if c not in names})
     return [shorten_row(r, names) for r in rows], list(names.values())
 
 

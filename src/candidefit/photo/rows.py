@@ -16,13 +16,34 @@ from candidefit.model.candide import CandideModel
 if TYPE_CHECKING:
     from candidefit.photo.pipeline import FaceFit
 
-__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "table_columns", "se_columns"]
+__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "table_columns", "se_columns", "warning_codes",
+           "frame_warnings"]
 
 
 def table_columns(model: CandideModel) -> list[str]:
     """Column names of the per-frame table, in order (:func:`candidefit.io.tables.long_columns`,
-    then :func:`se_columns`)."""
-    return long_columns(model) + se_columns(model)
+    then :func:`se_columns`, then ``warnings``: :func:`warning_codes`)."""
+    return long_columns(model) + se_columns(model) + ["warnings"]
+
+
+def warning_codes(result) -> str:
+    """The codes of a result's sanity-check warnings, each once, joined by ``"; "`` as the batch
+    dataset's ``warnings`` column has them (``""``: none; :mod:`candidefit.fit.checks`)."""
+    return "; ".join(dict.fromkeys(w.code for w in result.warnings))
+
+
+def frame_warnings(rows) -> dict[str, list[int]]:
+    """The frames of per-frame ``rows`` (:func:`frame_row`) by warning code, the codes sorted.
+
+    >>> frame_warnings([{"frame": 0, "warnings": ""}, {"frame": 1, "warnings": "mesh_folded; pose_unreliable"},
+    ...                 {"frame": 2, "warnings": "pose_unreliable"}])
+    {'mesh_folded': [1], 'pose_unreliable': [1, 2]}
+    """
+    by_code: dict[str, list[int]] = {}
+    for r in rows:
+        for code in filter(None, (r.get("warnings") or "").split("; ")):
+            by_code.setdefault(code, []).append(int(r["frame"]))
+    return dict(sorted(by_code.items()))
 
 
 def se_columns(model: CandideModel) -> list[str]:
@@ -69,11 +90,12 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     """One row of the per-frame table (NaN without a face); ``shape``/``animation`` override the
     result's (fixed shape, smoothed actions: ``e_flip`` is then the smoothed mesh's);
     ``warm_start``: the warm-started fit was kept; ``detected``: the frame was scanned by the face
-    detector.
+    detector; ``warnings``: the face's sanity-check codes (:func:`warning_codes`).
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
-               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=int(bool(detected)))
+               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=int(bool(detected)),
+               warnings="" if face is None else warning_codes(face.result))
     if face is None:
         row["e_flip"] = None
         return row

@@ -27,7 +27,7 @@ from candidefit.model.lookup import load_model
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
-from candidefit.photo.rows import frame_row, table_columns
+from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
     ExponentialSmoother,
@@ -144,7 +144,8 @@ class TrackResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings.
+        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings
+        (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
@@ -159,6 +160,8 @@ class TrackResult:
                        "detect_every": self.detect_every,
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
                        "redetected_frames": [k for k, _ in self.redetected],
+                       "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
+                       "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": self.shape_dict(),
                        "files": self.files, "warnings": self.warnings})
