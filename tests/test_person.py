@@ -216,8 +216,28 @@ def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, c
     assert person["photos"] == 2 and person["used"] == [str(p) for p in photos] and person["left_out"] == {}
     assert len(person["shape"]) == 14 and sum(x is None for x in person["shape_se"]) == 1  # the unit ibug68 lacks
     for entry in d["images"]:
-        assert len(entry["faces"]) == 1 and (tmp_path / Path(entry["image"]).stem).with_suffix(".json").is_file()
+        saved = json.loads((tmp_path / Path(entry["image"]).stem).with_suffix(".json").read_text())
+        assert len(entry["faces"]) == 1 and saved["same_person"] == entry["same_person"] == person  # as the guide says
         assert list(entry["faces"][0]["shape"].values()) == pytest.approx(person["shape"], abs=1e-12)
+
+
+def test_cli_same_person_photo_without_a_face_is_one_error_line(shared_dir, tmp_path, capsys):
+    import json
+
+    pytest.importorskip("dlib", reason="fit IMAGE detects faces: dlib ('detect' extra)")
+    cv2 = pytest.importorskip("cv2")
+    from candidefit.cli.app import main
+
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((200, 240, 3), 128, np.uint8))
+    photo = shared_dir / "images" / "obama.jpg"
+    assert main(["fit", str(photo), str(blank), "--same-person", "--json", "-o", str(tmp_path / "out")]) == 1
+    out, err = capsys.readouterr()
+    assert err.splitlines() == [f"candidefit: error: {blank}: no face found (try --upsample 2 or --cnn)"]
+    d = json.loads(out)
+    assert d["same_person"]["photos"] == 2 and d["same_person"]["used"] == [str(photo)]
+    assert json.loads((tmp_path / "out" / "obama.json").read_text())["same_person"] == d["same_person"]
+    assert not (tmp_path / "out" / "blank.json").exists()
 
 
 @pytest.mark.parametrize("extra, message", [

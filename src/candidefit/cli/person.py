@@ -31,8 +31,9 @@ def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
 def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
     """The shape fitted jointly from the picked face of each photo (``fit_kw``: the keywords of
     :func:`candidefit.photo.pipeline.fit_image`), as ``{"shape", "shape_se", "photos", "used",
-    "left_out"}``; a photo without a face, or whose face is left out, gets one warning line.
-    None when no photo has a face (each photo's own error is reported when it is fitted)."""
+    "left_out"}``; a photo whose face is left out gets one warning line (one without a face, or
+    that fails, is not used: its own error is reported when it is fitted). None when no photo has
+    a face."""
     from candidefit.fit.fitter import Fitter
     from candidefit.fit.person import PersonView
     from candidefit.photo.pipeline import fit_image
@@ -44,7 +45,6 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
         except Exception:  # noqa: BLE001 - reported against the photo when it is fitted
             res = None
         if res is None or not res.faces:
-            warning_line(printable(f"{path}: no face to share the shape with"))
             continue
         face = res.faces[0]
         views.append(PersonView(face.landmarks, res.image_size, face.scheme, str(path)))

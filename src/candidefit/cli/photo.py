@@ -95,7 +95,7 @@ class _Tally:
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
-        self.extra: dict = {}  # more keys of the JSON object (fit --same-person)
+        self.extra: dict = {}  # more keys of the JSON object and of each input's (fit --same-person)
         self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
@@ -265,12 +265,12 @@ class _PhotoJob(_Tally):
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low}{_NO_FACE_HINTS.get(self.detector_name, '')}", inputs[k])
             _check_faces(sources[k], res.faces)
+            extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
-                return res, {**res.to_dict(), **self.used}
+                return res, {**res.to_dict(), **extra}
             from candidefit.photo.outputs import write_outputs
 
-            return res, write_outputs(res, self.out_dir, name=names[k][0], extra={**self.used, **notes[k]},
-                                      **self.write_kw)
+            return res, write_outputs(res, self.out_dir, name=names[k][0], extra=extra, **self.write_kw)
 
         fits = fit_each(inputs, self.detector, done, model=self.write_kw["model"], **fit_kw)
         for k, (path, outcome) in enumerate(fits):
