@@ -232,3 +232,25 @@ def test_track_truncated_video_warns_and_keeps_decoded_frames(small_photo, tmp_p
     assert any("truncated" in w for w in d["warnings"])
     assert sum("candidefit: warning:" in ln and "truncated" in ln for ln in r.stderr.splitlines()) == 1
     assert (tmp_path / "out" / "cut_track.csv").is_file() and not (tmp_path / "out" / "cut_overlay.mp4").exists()
+
+
+def test_track_of_a_video_without_a_face_writes_nothing_and_keeps_the_earlier_set(tmp_path, capsys):
+    """As fit with a photo without a face: exit 2, one error line, no set written (the guide's
+    guarantee: a failed run leaves the previous set as it was)."""
+    from candidefit.cli.app import main
+    from videos import write_video
+
+    clip = write_video([np.full((120, 160, 3), 127, np.uint8)] * 3, tmp_path / "clip.avi")
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = {"clip_track.json": "{}", "clip_track.csv": "frame\n0\n", "clip_overlay.mp4": "old"}
+    for name, text in earlier.items():
+        (out / name).write_text(text)
+    assert main(["track", str(clip), "--no-progress", "-o", str(out)]) == 2
+    o, err = capsys.readouterr()
+    assert o == "" and err.splitlines() == [
+        f"candidefit: error: {clip}: no face found in any of 3 frames; nothing written"]
+    assert {p.name: p.read_text() for p in out.iterdir()} == earlier
+    assert main(["track", str(clip), "--no-progress", "--json", "-o", str(out)]) == 2
+    d = json.loads(capsys.readouterr().out)
+    assert d["video"] == str(clip) and d["error"] == f"{clip}: no face found in any of 3 frames; nothing written"

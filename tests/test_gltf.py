@@ -318,6 +318,7 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
 def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
     pytest.importorskip("cv2")
     import candidefit.photo.tracking as tracking
+    from candidefit.photo.rows import frame_row
     from candidefit.photo.tracking import TrackOptions
     from videos import write_video
 
@@ -326,23 +327,29 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
             return []
 
     clip = write_video([np.zeros((64, 80, 3), np.uint8)] * 2, tmp_path / "clip.avi")
-    res = tracking.track_video(clip, _NoFace(), tmp_path / "a", model=model,
-                               track=TrackOptions(write_video=False, gltf=True))
-    assert res.files["gltf"] is None and "no frame has a face: no glTF written" in res.warnings
-    assert not (tmp_path / "a" / "clip_track.glb").exists() and (tmp_path / "a" / "clip_track.csv").exists()
+    with pytest.raises(InputError, match=r"clip\.avi: no face found in any of 2 frames; nothing written"):
+        tracking.track_video(clip, _NoFace(), tmp_path / "a", model=model,
+                             track=TrackOptions(write_video=False, gltf=True))
+    assert list((tmp_path / "a").iterdir()) == []  # no set (nor temporary file) of a video without a face
+
+    def write(rows, folder):  # the exports of these rows (an interrupted track's partial set writes them too)
+        warns: list = []
+        files: dict = {}
+        (tmp_path / folder).mkdir()
+        with tracking.FileSet(tmp_path / folder, "x.json") as target:
+            tracking._TrackExports(model, gltf=True).write(target, "x", rows, None, files, warns)
+            target.discard()
+        return files, warns
+
+    no_face = [frame_row(model, k, k / 10, None) for k in range(2)]
+    assert write(no_face, "b") == ({"table": [str(tmp_path / "b" / n) for n in ("x.csv", "x.parquet")][
+        :2 if tracking.have_pyarrow() else 1], "gltf": None}, ["no frame has a face: no glTF written"])
 
     def refuse(*args, **kwargs):
         raise InputError("track times must be finite and strictly increasing", param="track")
 
     monkeypatch.setattr(tracking, "track_glb_bytes", refuse)
-    rows = [dict(r, face_found=True) for r in res.rows]  # a table with faces whose glTF is refused
-    exports = tracking._TrackExports(model, gltf=True)
-    warns: list = []
-    files: dict = {}
-    (tmp_path / "b").mkdir()
-    with tracking.FileSet(tmp_path / "b", "x.json") as target:
-        exports.write(target, "x", rows, None, files, warns)
-        target.discard()
+    files, warns = write([dict(r, face_found=True) for r in no_face], "c")  # faces whose glTF is refused
     assert files["gltf"] is None and warns == ["no glTF written: track times must be finite and strictly increasing"]
 
 

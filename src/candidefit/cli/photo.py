@@ -456,8 +456,6 @@ class _TrackJob(_Tally):
             stderr_line(f"{video}: interrupted after {res.n_frames} frames; "
                         + (f"wrote {', '.join(written)} (complete: false)" if written else "nothing written"))
             raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
-        if res.n_found == 0:
-            raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
 
 
 def _track_entry(res) -> dict:

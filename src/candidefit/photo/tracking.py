@@ -199,8 +199,9 @@ def track_video(
     only names the run. Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
-    missing, corrupt or empty video, bad options, an output folder that cannot be written, or an
-    overlay video that reads back short (nothing of the set is then written).
+    missing, corrupt or empty video, one without a face in any frame, bad options, an output
+    folder that cannot be written, or an overlay video that reads back short (nothing of the set
+    is then written).
     """
     from candidefit.photo.imaging import iter_video_frames
 
@@ -276,6 +277,8 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
             loop.settle()
             if progress is not None:
                 progress(len(loop.rows), expected)
+        if loop.rows and not any(r["face_found"] for r in loop.rows):  # no result: the earlier set stays
+            raise InputError(f"no face found in any of {len(loop.rows)} frames; nothing written", out.video)
     except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
         out.abort(exc)
         return getattr(exc, "signum", int(signal.SIGINT))
