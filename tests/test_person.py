@@ -322,7 +322,30 @@ def test_parse_identity(model, tmp_path):
         parse_identity("auto", 10, False, model)
 
 
-def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_path, capsys):
+def test_parse_identity_refuses_a_fit_of_another_model(model, tmp_path):
+    """As ``view`` refuses it: a face's model_fingerprint, or shape unit names, not the model's."""
+    import json
+
+    from candidefit.cli.person import parse_identity
+
+    shape = dict(zip(model.shape_unit_names, [0.1] * 14, strict=True))
+    mine, other = model.fingerprint, "0123456789ab" + "0" * 52
+    cases = [({"faces": [{"shape": shape, "model_fingerprint": other}]}, "fingerprint 0123456789ab"),
+             ({"images": [{"faces": [{"model_fingerprint": other}]}], "same_person": {"shape": [0.1] * 14}},
+              "fingerprint 0123456789ab"),
+             ({"shape": {**shape, "Extra unit": 0.0}, "model_fingerprint": None}, "its 15 shape units are not")]
+    for k, (doc, message) in enumerate(cases):
+        path = tmp_path / f"other{k}.json"
+        path.write_text(json.dumps(doc))
+        with pytest.raises(InputError, match=f"--identity: a result of another model.*{message}") as exc:
+            parse_identity(str(path), 10, True, model)
+        assert exc.value.path == str(path) and mine[:12] in str(exc.value)
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"faces": [{"shape": shape, "model_fingerprint": mine}]}))
+    assert parse_identity(str(path), 10, True, model)[0].tolist() == [0.1] * 14
+
+
+def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, model, tmp_path, capsys):
     import json
 
     from candidefit.cli.app import main
@@ -336,3 +359,11 @@ def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_
     assert main(["track", str(clip), "--identity", "frames:x", "-o", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
         "candidefit: error: --identity frames:N needs a whole number N >= 1, got 'frames:x'"]
+    d = json.loads((tmp_path / "obama.json").read_text())
+    d["faces"][0]["model_fingerprint"] = "f" * 64  # a fit of another model: refused, as view refuses it
+    (tmp_path / "other.json").write_text(json.dumps(d))
+    assert main(["track", str(clip), "--identity", str(tmp_path / "other.json"), "-o", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"candidefit: error: {tmp_path / 'other.json'}: --identity: a result of another model (fingerprint "
+        f"ffffffffffff, the model's is {model.fingerprint[:12]})"]
+    assert not (tmp_path / "o").exists()

@@ -104,6 +104,8 @@ def _shape_file(path: Path, model):
     if shape is None and isinstance(d, dict):
         faces = d.get("faces") or [d]
         shape = faces[0].get("shape") if isinstance(faces[0], dict) else None
+    if isinstance(d, dict):
+        _check_model(d, shape, model, path)
     if isinstance(shape, dict):
         shape = [shape.get(n) for n in model.shape_unit_names]
     try:
@@ -113,6 +115,21 @@ def _shape_file(path: Path, model):
     if values.shape != (model.n_shape_units,) or not np.all(np.isfinite(values)):
         raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)", path)
     return values
+
+
+def _check_model(d: dict, shape, model, path: Path) -> None:
+    """Refuse a fit JSON ``d`` of another model, as ``view`` does: a face's ``model_fingerprint``
+    that is not the model's, or a ``shape`` by unit names that are not the model's."""
+    entries = d["images"] if isinstance(d.get("images"), list) else [d]
+    faces = [f for e in entries if isinstance(e, dict) for f in (e.get("faces") or [e]) if isinstance(f, dict)]
+    other = sorted({str(f["model_fingerprint"]) for f in faces if f.get("model_fingerprint") is not None}
+                   - {model.fingerprint})
+    if other:
+        raise InputError(f"--identity: a result of another model (fingerprint {other[0][:12]}, the model's is "
+                         f"{model.fingerprint[:12]})", path)
+    if isinstance(shape, dict) and tuple(shape) != tuple(model.shape_unit_names):
+        raise InputError(f"--identity: a result of another model: its {len(shape)} shape units are not the "
+                         f"model's {model.n_shape_units} (fingerprint {model.fingerprint[:12]})", path)
 
 
 def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:
