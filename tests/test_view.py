@@ -276,7 +276,10 @@ def test_serve_page_answers_on_localhost(model):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process")
-def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, model, model_path):
+@pytest.mark.parametrize("signum, status, tail", [(signal.SIGINT, 130, ["stopped", "candidefit: interrupted"]),
+                                                  (signal.SIGTERM, 143, ["stopped"])])
+def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, model, model_path, signum, status, tail):
+    """Stopped by SIGINT (Ctrl-C) or SIGTERM: exit status 130 / 143, as the guide says of every command."""
     src = write_result(shared_dir, model, tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "candidefit", "view", str(src), "--serve", "--model",
                              str(model_path), "-o", str(tmp_path / "p.html")],
@@ -289,13 +292,15 @@ def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, mode
         with urllib.request.urlopen(url, timeout=10) as resp:
             served = resp.read().decode("utf-8")
         assert served == (tmp_path / "p.html").read_text(encoding="utf-8")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         out, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 0 and err.strip().endswith("stopped"), err
+    lines = err.strip().splitlines()
+    assert proc.returncode == status and lines[0].startswith("serving p.html at http://127.0.0.1:"), err
+    assert lines[1:] == tail, err
 
 
 def _serving(html: str = "<!DOCTYPE html><title>x</title>"):

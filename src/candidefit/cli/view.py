@@ -52,7 +52,10 @@ def view(
 
 
 def _serve(server, out: Path) -> None:
-    """Serve until Ctrl-C (or SIGTERM), saying where on stdout and how to stop on stderr."""
+    """Serve until Ctrl-C (or SIGTERM), saying where on stdout and how to stop on stderr; then exit
+    with 128 + the signal's number (130, 143), as every command that is interrupted."""
+    import signal
+
     from candidefit.util.signals import signals_raise
 
     typer.echo(server.url)
@@ -60,5 +63,6 @@ def _serve(server, out: Path) -> None:
     try:
         with signals_raise():
             server.serve_until()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         stderr_line("stopped")
+        raise typer.Exit(128 + getattr(exc, "signum", int(signal.SIGINT))) from None
