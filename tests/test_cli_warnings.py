@@ -248,3 +248,19 @@ def test_face_line_says_no_head_pose_instead_of_angles(shared_dir):
     assert deep.pose is None
     line = _face_line(0, dataclasses.replace(face, result=deep))
     assert "no head pose" in line and "yaw/pitch/roll" not in line and "nan" not in line
+
+
+def test_pose_lines_print_no_negative_zero():
+    """``--source``'s per-frame line and ``fit``'s face line round a small negative angle to 0,
+    not ``-0`` (defect 22)."""
+    from types import SimpleNamespace
+
+    from candidefit.cli.photo import _face_line
+    from candidefit.photo.live import pose_line
+
+    pose = SimpleNamespace(to_dict=lambda: {"yaw": -0.3, "pitch": -0.04, "roll": -1.6})
+    diag = SimpleNamespace(reprojection_rmse_px=1.0, e_flip=0)
+    result = SimpleNamespace(pose=pose, parameters=SimpleNamespace(a=[0.5, -0.25]), diagnostics=diag)
+    face = SimpleNamespace(result=result, box=(0, 0, 10, 10), confidence=None, timing={"fit": 0.1})
+    assert pose_line(3, face, ["AUV0", "AUV1"], strongest=1) == "frame 3: yaw/pitch/roll 0/0/-2 deg; AUV0 +0.50"
+    assert "yaw/pitch/roll -0.3/0.0/-1.6 deg" in _face_line(0, face)

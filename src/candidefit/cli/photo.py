@@ -120,7 +120,7 @@ def _face_line(k: int, face) -> str:
     r = face.result
     if r.pose is not None:
         p = pose_of(r)
-        pose = "yaw/pitch/roll " + "/".join(f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
+        pose = "yaw/pitch/roll " + "/".join(f"{round(p[k_], 1) + 0.0:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
     score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
@@ -544,7 +544,7 @@ def _demo_table(fitted: list, title: str) -> None:
     rows = []
     for path, res in fitted:
         r, p = res.faces[0].result, pose_of(res.faces[0].result)
-        ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
+        ypr = " / ".join("-" if p[k] is None else str(round(p[k])) for k in ("yaw", "pitch", "roll"))  # no -0
         d = r.diagnostics
         rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{d.reprojection_rmse_px:.2f}",
                      str(d.e_flip), f"{res.timing['total']:.2f}"])

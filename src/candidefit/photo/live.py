@@ -128,7 +128,7 @@ def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: i
         return f"frame {index}: no face"
     r = face.result
     pose = {} if r.pose is None else r.pose.to_dict()
-    ypr = "/".join("-" if pose.get(k) is None else f"{pose[k]:.0f}" for k in ("yaw", "pitch", "roll"))
+    ypr = "/".join("-" if pose.get(k) is None else str(round(pose[k])) for k in ("yaw", "pitch", "roll"))  # no -0
     a = np.asarray(r.parameters.a, dtype=float)
     top = np.argsort(-np.abs(a))[:strongest]
     units = ", ".join(f"{names[k]} {a[k]:+.2f}" for k in top)
