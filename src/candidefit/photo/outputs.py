@@ -21,9 +21,7 @@ from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_f
 from candidefit.util.signals import signals_deferred
 
 __all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
-           "MAX_NAME_BYTES",
-           "OUTPUT_IMAGE_SUFFIXES"]
-
+           "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -201,12 +199,8 @@ def openface_text(fit: ImageFit, model: CandideModel) -> str:
 
 def _write_file(files: FileSet, fname: str, data: bytes) -> str:
     """Write ``data`` as ``fname`` of the set ``files``; its final path."""
-    _write_bytes(files.temp(fname), data, files.folder / fname)
-    return str(files.folder / fname)
-
-
-def _write_bytes(tmp: Path, data: bytes, shown_as: Path) -> None:
     try:
-        tmp.write_bytes(data)
+        files.temp(fname).write_bytes(data)
     except OSError as exc:
-        raise cannot_write(shown_as, exc) from None
+        raise cannot_write(files.folder / fname, exc) from None
+    return str(files.folder / fname)
