@@ -216,8 +216,28 @@ def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, c
     assert person["photos"] == 2 and person["used"] == [str(p) for p in photos] and person["left_out"] == {}
     assert len(person["shape"]) == 14 and sum(x is None for x in person["shape_se"]) == 1  # the unit ibug68 lacks
     for entry in d["images"]:
-        assert len(entry["faces"]) == 1 and (tmp_path / Path(entry["image"]).stem).with_suffix(".json").is_file()
+        saved = json.loads((tmp_path / Path(entry["image"]).stem).with_suffix(".json").read_text())
+        assert len(entry["faces"]) == 1 and saved["same_person"] == entry["same_person"] == person  # as the guide says
         assert list(entry["faces"][0]["shape"].values()) == pytest.approx(person["shape"], abs=1e-12)
+
+
+def test_cli_same_person_photo_without_a_face_is_one_error_line(shared_dir, tmp_path, capsys):
+    import json
+
+    pytest.importorskip("dlib", reason="fit IMAGE detects faces: dlib ('detect' extra)")
+    cv2 = pytest.importorskip("cv2")
+    from candidefit.cli.app import main
+
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((200, 240, 3), 128, np.uint8))
+    photo = shared_dir / "images" / "obama.jpg"
+    assert main(["fit", str(photo), str(blank), "--same-person", "--json", "-o", str(tmp_path / "out")]) == 1
+    out, err = capsys.readouterr()
+    assert err.splitlines() == [f"candidefit: error: {blank}: no face found (try --upsample 2 or --cnn)"]
+    d = json.loads(out)
+    assert d["same_person"]["photos"] == 2 and d["same_person"]["used"] == [str(photo)]
+    assert json.loads((tmp_path / "out" / "obama.json").read_text())["same_person"] == d["same_person"]
+    assert not (tmp_path / "out" / "blank.json").exists()
 
 
 @pytest.mark.parametrize("extra, message", [
@@ -302,7 +322,30 @@ def test_parse_identity(model, tmp_path):
         parse_identity("auto", 10, False, model)
 
 
-def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_path, capsys):
+def test_parse_identity_refuses_a_fit_of_another_model(model, tmp_path):
+    """As ``view`` refuses it: a face's model_fingerprint, or shape unit names, not the model's."""
+    import json
+
+    from candidefit.cli.person import parse_identity
+
+    shape = dict(zip(model.shape_unit_names, [0.1] * 14, strict=True))
+    mine, other = model.fingerprint, "0123456789ab" + "0" * 52
+    cases = [({"faces": [{"shape": shape, "model_fingerprint": other}]}, "fingerprint 0123456789ab"),
+             ({"images": [{"faces": [{"model_fingerprint": other}]}], "same_person": {"shape": [0.1] * 14}},
+              "fingerprint 0123456789ab"),
+             ({"shape": {**shape, "Extra unit": 0.0}, "model_fingerprint": None}, "its 15 shape units are not")]
+    for k, (doc, message) in enumerate(cases):
+        path = tmp_path / f"other{k}.json"
+        path.write_text(json.dumps(doc))
+        with pytest.raises(InputError, match=f"--identity: a result of another model.*{message}") as exc:
+            parse_identity(str(path), 10, True, model)
+        assert exc.value.path == str(path) and mine[:12] in str(exc.value)
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"faces": [{"shape": shape, "model_fingerprint": mine}]}))
+    assert parse_identity(str(path), 10, True, model)[0].tolist() == [0.1] * 14
+
+
+def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, model, tmp_path, capsys):
     import json
 
     from candidefit.cli.app import main
@@ -316,3 +359,11 @@ def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, tmp_
     assert main(["track", str(clip), "--identity", "frames:x", "-o", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
         "candidefit: error: --identity frames:N needs a whole number N >= 1, got 'frames:x'"]
+    d = json.loads((tmp_path / "obama.json").read_text())
+    d["faces"][0]["model_fingerprint"] = "f" * 64  # a fit of another model: refused, as view refuses it
+    (tmp_path / "other.json").write_text(json.dumps(d))
+    assert main(["track", str(clip), "--identity", str(tmp_path / "other.json"), "-o", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"candidefit: error: {tmp_path / 'other.json'}: --identity: a result of another model (fingerprint "
+        f"ffffffffffff, the model's is {model.fingerprint[:12]})"]
+    assert not (tmp_path / "o").exists()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -96,7 +95,7 @@ class _Tally:
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
-        self.extra: dict = {}  # more keys of the JSON object (fit --same-person)
+        self.extra: dict = {}  # more keys of the JSON object and of each input's (fit --same-person)
         self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
@@ -121,7 +120,7 @@ def _face_line(k: int, face) -> str:
     r = face.result
     if r.pose is not None:
         p = pose_of(r)
-        pose = "yaw/pitch/roll " + "/".join(f"{p[k_]:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
+        pose = "yaw/pitch/roll " + "/".join(f"{round(p[k_], 1) + 0.0:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
     score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
@@ -266,12 +265,12 @@ class _PhotoJob(_Tally):
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low}{_NO_FACE_HINTS.get(self.detector_name, '')}", inputs[k])
             _check_faces(sources[k], res.faces)
+            extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
-                return res, {**res.to_dict(), **self.used}
+                return res, {**res.to_dict(), **extra}
             from candidefit.photo.outputs import write_outputs
 
-            return res, write_outputs(res, self.out_dir, name=names[k][0], extra={**self.used, **notes[k]},
-                                      **self.write_kw)
+            return res, write_outputs(res, self.out_dir, name=names[k][0], extra=extra, **self.write_kw)
 
         fits = fit_each(inputs, self.detector, done, model=self.write_kw["model"], **fit_kw)
         for k, (path, outcome) in enumerate(fits):
@@ -401,12 +400,11 @@ class _TrackJob(_Tally):
             if note is not None:
                 warning_line(f"{video}: {note}")
                 entry["notes"] = [note]
-            counts: Counter = Counter()
             if self.entries:  # a fresh tracker for every video
                 self.detector = self.new_detector()
-            res = self._track(video, name, counts, entry)
+            res = self._track(video, name, entry)
             entry.update(_track_entry(res))
-            self._check(video, res, counts)
+            self._check(video, res)
             self.n_ok += 1
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
@@ -419,8 +417,8 @@ class _TrackJob(_Tally):
             entry["error"] = str(exc)
         self.entries.append(entry)
 
-    def _track(self, video: Path, name: str, counts: Counter, entry: dict):
-        """:func:`candidefit.photo.tracking.track_video` of one video, its frames' warnings counted in ``counts``."""
+    def _track(self, video: Path, name: str, entry: dict):
+        """:func:`candidefit.photo.tracking.track_video` of one video."""
         from candidefit.photo.live import open_source
         from candidefit.photo.tracking import track_video
 
@@ -428,34 +426,29 @@ class _TrackJob(_Tally):
             manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=manifest),
-                               progress=bar if self.progress else None, on_frame=self._on_frame(counts),
+                               progress=bar if self.progress else None, on_frame=self._on_frame(),
                                frames=None if self.source is None else open_source(self.source))
 
-    def _on_frame(self, counts: Counter) -> Callable[[int, object], None]:
-        """The per-frame callback: count the frame's warnings; live (``--source``, no ``--json``)
-        also one line per frame instead of the bar."""
+    def _on_frame(self) -> Callable[[int, object], None] | None:
+        """The per-frame callback live (``--source``, no ``--json``): one line per frame instead of the bar."""
         from candidefit.photo.live import pose_line
 
-        live, names = self.source is not None and not self.json_out, self.model.animation_unit_names
-
-        def on_frame(index, face):
-            codes = {w.code for w in face.result.warnings} if face is not None else set()
-            if codes:  # key '': the frames with any
-                counts.update(codes | {""})
-            if live:
-                stdout_line(pose_line(index, face, names))
-
-        return on_frame
+        names = self.model.animation_unit_names
+        if self.source is None or self.json_out:
+            return None
+        return lambda index, face: stdout_line(pose_line(index, face, names))
 
     @staticmethod
-    def _check(video: Path, res, counts: Counter) -> None:
-        """The warning lines of a tracked video; an interrupted one re-raises the interruption,
-        one without any face is an error (its table is written)."""
+    def _check(video: Path, res) -> None:
+        """The warning lines of a tracked video (the frames' sanity checks counted by code); an
+        interrupted one re-raises the interruption."""
+        from candidefit.photo.rows import frame_warnings
         from candidefit.util.signals import Interrupted
 
-        if counts:
-            warning_line(f"{video}: sanity-check warnings on {counts.pop('')} of {res.n_frames} frames ("
-                         + ", ".join(f"{code} {n}" for code, n in sorted(counts.items())) + ")")
+        by_code = frame_warnings(res.rows)
+        if by_code:
+            warning_line(f"{video}: sanity-check warnings on {sum(1 for r in res.rows if r.get('warnings'))} of "
+                         f"{res.n_frames} frames (" + ", ".join(f"{c} {len(f)}" for c, f in by_code.items()) + ")")
         for w in res.warnings:
             warning_line(w)
         if not res.complete:
@@ -463,8 +456,6 @@ class _TrackJob(_Tally):
             stderr_line(f"{video}: interrupted after {res.n_frames} frames; "
                         + (f"wrote {', '.join(written)} (complete: false)" if written else "nothing written"))
             raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
-        if res.n_found == 0:
-            raise InputError(f"no face found in any of {res.n_frames} frames (table written)", video)
 
 
 def _track_entry(res) -> dict:
@@ -553,7 +544,7 @@ def _demo_table(fitted: list, title: str) -> None:
     rows = []
     for path, res in fitted:
         r, p = res.faces[0].result, pose_of(res.faces[0].result)
-        ypr = " / ".join("-" if p[k] is None else f"{p[k]:.0f}" for k in ("yaw", "pitch", "roll"))
+        ypr = " / ".join("-" if p[k] is None else str(round(p[k])) for k in ("yaw", "pitch", "roll"))  # no -0
         d = r.diagnostics
         rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{d.reprojection_rmse_px:.2f}",
                      str(d.e_flip), f"{res.timing['total']:.2f}"])

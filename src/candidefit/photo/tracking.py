@@ -27,7 +27,7 @@ from candidefit.model.lookup import load_model
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
-from candidefit.photo.rows import frame_row, table_columns
+from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
     ExponentialSmoother,
@@ -145,7 +145,8 @@ class TrackResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings.
+        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings
+        (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
@@ -160,6 +161,8 @@ class TrackResult:
                        "detect_every": self.detect_every,
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
                        "redetected_frames": [k for k, _ in self.redetected],
+                       "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
+                       "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": self.shape_dict(),
                        "files": self.files, "warnings": self.warnings})
@@ -197,8 +200,9 @@ def track_video(
     only names the run. Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
-    missing, corrupt or empty video, bad options, an output folder that cannot be written, or an
-    overlay video that reads back short (nothing of the set is then written).
+    missing, corrupt or empty video, one without a face in any frame, bad options, an output
+    folder that cannot be written, or an overlay video that reads back short (nothing of the set
+    is then written).
     """
     from candidefit.photo.imaging import iter_video_frames
 
@@ -274,6 +278,8 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
             loop.settle()
             if progress is not None:
                 progress(len(loop.rows), expected)
+        if loop.rows and not any(r["face_found"] for r in loop.rows):  # no result: the earlier set stays
+            raise InputError(f"no face found in any of {len(loop.rows)} frames; nothing written", out.video)
     except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
         out.abort(exc)
         return getattr(exc, "signum", int(signal.SIGINT))
