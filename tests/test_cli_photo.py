@@ -161,7 +161,7 @@ def test_fit_landmarks_with_the_normals_hinge_prior(shared_dir):
     (["fit", "a.jpg", "b.jpg", "--landmarks", "x.pts"], "one face of one photo"),
     (["fit", "--landmarks", "x.pts"], "--image-size"),
     (["fit", "--image-size", 10, 10], "needs --landmarks"),
-    (["fit", "a.jpg", "--method", "nope"], "unknown method"),
+    (["fit", "a.jpg", "--method", "nope"], "--method must be one of A, A6,"),
     (["fit", "a.jpg", "--lambda-c", 2], "--lambda-c"),
     (["fit", "a.jpg", "--prior", "smooth"], "--prior must be one of"),
 ])

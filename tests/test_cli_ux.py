@@ -128,7 +128,10 @@ def test_track_json_on_stdout_has_the_keys_of_the_manifest(small_photo, tmp_path
     (["--upsample", 9], "--upsample must be an integer from 0 to 4"),
     (["--min-score", "nan"], "--min-score must be a finite number"),
     (["--detector", "bogus"], "--detector must be one of dlib, mediapipe"),
-    (["--scheme", "bogus"], "--scheme: unknown landmark scheme 'bogus'"),
+    (["--scheme", "bogus"], "--scheme must be one of ibug68, ibug49, muct68, mediapipe468, mediapipe478, all or a "
+                            "CSV file with header 'point,vertex[,contour]', got 'bogus'"),
+    (["--method", "FOO"], "--method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, DLT-lambda, DLT-S-lambda "
+                          "(any case), got 'FOO'"),
 ])
 def test_an_option_error_is_one_line_before_any_input(small_photo, tmp_path, capsys, args, flag):
     code, out, err = _run(capsys, ["fit", small_photo, tmp_path / "nosuch.jpg", "-o", tmp_path, *args])

@@ -503,8 +503,19 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
         with pytest.raises(InputError) as exc:
             Fitter(model, scheme, **bad)
         assert exc.value.param == param and "--" not in str(exc.value)
-    with pytest.raises(InputError, match="unknown method 'nope'"):
-        Fitter(model, scheme, method="nope")
+    # an unknown name, as fit_landmarks, Fitter and FitOptions take it
+    for make in (lambda: Fitter(model, scheme, method="nope"), lambda: FitOptions(method="nope").validated(),
+                 lambda: fit_landmarks(f, scheme, model, method="nope")):
+        with pytest.raises(InputError) as exc:
+            make()
+        assert exc.value.param == "method"
+        assert str(exc.value) == ("method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, DLT-lambda, "
+                                  "DLT-S-lambda (any case), got 'nope'")
+    for bad in ("foo", None):  # a bad scheme, as fit_landmarks and Fitter take it
+        for make, kw in ((Fitter, {}), (lambda m, s: fit_landmarks(f, s, m, image_size=(640, 480)), {})):
+            with pytest.raises(InputError) as exc:
+                make(model, bad, **kw)
+            assert exc.value.param == "scheme" and "--" not in str(exc.value)
 
 
 def test_fit_landmarks_in_a_loop_reuses_one_setup_keyed_by_content(model, model_path, face):

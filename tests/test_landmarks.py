@@ -186,8 +186,24 @@ def test_edge_pair_errors_name_the_scheme(kw, match):
 def test_get_scheme_names():
     assert get_scheme("ibug68") == ibug68()
     assert get_scheme("IBUG49") == ibug49()
-    with pytest.raises(InputError, match="unknown landmark scheme 'ibug70'"):
+    with pytest.raises(InputError, match="^scheme must be one of ibug68, .* got 'ibug70'$") as exc:
         get_scheme("ibug70")
+    assert exc.value.param == "scheme"
+    for bad in (None, 68.0):  # not a name nor a path
+        with pytest.raises(InputError, match="^scheme must be a scheme name") as exc:
+            get_scheme(bad)
+        assert exc.value.param == "scheme"
+
+
+def test_a_bad_scheme_file_names_the_file_and_the_scheme_argument(tmp_path):
+    bad = tmp_path / "s.csv"
+    bad.write_text("point,vertex\n0,x\n")
+    with pytest.raises(InputError) as exc:
+        get_scheme(bad)
+    assert exc.value.param == "scheme" and exc.value.path == str(bad) and exc.value.line == 2
+    with pytest.raises(InputError) as exc:
+        get_scheme(tmp_path / "missing.csv")
+    assert exc.value.param == "scheme" and exc.value.path == str(tmp_path / "missing.csv")
 
 
 def test_get_scheme_shared_csv(model):

@@ -94,7 +94,10 @@ def subsets(
 
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
-    scheme = get_scheme(landmarks, m)
+    try:
+        scheme = get_scheme(landmarks, m)
+    except InputError as exc:  # the scheme argument is --landmarks here
+        raise exc.named("--landmarks") from None
     a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full, M_I=scheme.pair_rows(m.A))
     s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full, M_I=scheme.pair_rows(m.S))
     out: dict[str, Any] = {"landmarks": scheme.name, "feature_points": int(len(scheme.vertex_indices)), "lambda_c": lc,

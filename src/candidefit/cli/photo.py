@@ -221,8 +221,9 @@ def _check_scheme(scheme: str, model) -> None:
 
     try:
         get_scheme(scheme, model)
-    except InputError as exc:
-        raise InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
+    except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
+        named = exc.named("--scheme")
+        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:

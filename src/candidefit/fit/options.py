@@ -111,7 +111,7 @@ def get_method(name: str | Method) -> Method:
     for n, m in METHODS.items():
         if n.lower() == key.lower():
             return m
-    raise InputError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
+    raise InputError(f"method must be one of {', '.join(METHODS)} (any case), got {name!r}", param="method")
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ gives each table and why each pair is what it is (model x to the face's left, y 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
@@ -509,6 +510,9 @@ def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:
 def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     if isinstance(name_or_path, LandmarkScheme):
         return name_or_path
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise InputError(f"scheme must be a scheme name, a CSV path or a LandmarkScheme, got {name_or_path!r}",
+                         param="scheme")
     key = str(name_or_path).strip().lower()
     if key in ("ibug68", "ibug", "68", "ibug-68", "ibug_68", "300w"):
         return ibug68()
@@ -534,9 +538,12 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     if path.suffix.lower() == ".csv" or exists:
         from candidefit.fit.scheme_csv import read_scheme_csv
 
-        return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
-    raise InputError(f"unknown landmark scheme {str(name_or_path)!r}: use one of "
-                     f"{', '.join(SCHEME_NAMES)} or a CSV file with header 'point,vertex[,contour]'")
+        try:
+            return read_scheme_csv(path, model)  # a missing or special file: InputError naming it
+        except InputError as exc:  # the file's problem, as the scheme argument's
+            raise InputError(exc.message, exc.path, exc.line, exc.param or "scheme") from None
+    raise InputError(f"scheme must be one of {', '.join(SCHEME_NAMES)} or a CSV file with header "
+                     f"'point,vertex[,contour]', got {str(name_or_path)!r}", param="scheme")
 
 
 def __getattr__(name: str):

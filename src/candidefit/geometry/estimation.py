@@ -368,7 +368,8 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     Raises
     ------
     InputError
-        Bad points or options (see :func:`estimate_projective_dlt`).
+        Bad points or options (see :func:`estimate_projective_dlt`); a given ``focal_length``
+        with which no start converges to a pose with all points in front (``param``).
     FitError
         If no start converges to a pose with all points in front of the camera.
 
@@ -404,6 +405,9 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         cam, cost = _refine(start, X, x, w, loss, f_scale)
         if cost < best_cost and np.all(cam.depth(X) > 0):
             best, best_cost = cam, cost
+    if best is None and f0 is not None:  # the caller's focal length admits no such pose
+        raise InputError(f"focal_length {f0:g} px: no pinhole pose with all points in front of the camera was "
+                         "found (without it, the focal length is estimated)", param="focal_length")
     if best is None:
         raise FitError(f"{what}: no pose with all points in front of the camera was found")
     return best

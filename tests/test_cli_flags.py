@@ -1,0 +1,52 @@
+"""The command line's answers to options a new user got wrong (tests/test_user_findings.py's
+sequel, the defects of 2026-12-24): errors naming the flag, options that do nothing said so, the
+extras a flag needs checked before any work, ``--json``'s one object."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from candidefit.cli.app import main
+
+
+def _run(capsys, args) -> tuple[int, str, str]:
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def pts(shared_dir) -> Path:
+    return shared_dir / "images" / "image_0010.pts"
+
+
+# --- errors name the flag (defects 4, 16) ------------------------------------------------------
+
+def test_a_focal_length_that_admits_no_pose_names_the_flag(pts, tmp_path, capsys):
+    """image_0010 seen through a 1 px pinhole: no pose has every point in front (the library's
+    InputError names focal_length; the command line, --focal-length), exit 2, nothing written."""
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--camera", "pinhole",
+                                   "--focal-length", 1, "-o", tmp_path / "o"])
+    assert code == 2 and out == ""
+    assert err.splitlines()[-1] == (f"candidefit: error: {pts}: --focal-length 1 px: no pinhole pose with all points "
+                                    "in front of the camera was found (without it, the focal length is estimated)")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_library_names_focal_length(pts):
+    from candidefit.errors import InputError
+    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.io.landmarks import read_landmarks
+
+    with pytest.raises(InputError) as exc:
+        fit_landmarks(read_landmarks(pts), camera="pinhole", focal_length=1, image_size=(640, 480))
+    assert exc.value.param == "focal_length" and str(exc.value).startswith("focal_length 1 px: no pinhole pose")
+
+
+def test_subsets_names_its_own_flag_for_a_bad_scheme(capsys):
+    code, out, err = _run(capsys, ["subsets", "--landmarks", "ibug70"])
+    assert code == 2 and out == ""
+    assert err.startswith("candidefit: error: --landmarks must be one of ibug68, ") and err.endswith(
+        "got 'ibug70'\n")
