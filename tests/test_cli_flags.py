@@ -50,3 +50,46 @@ def test_subsets_names_its_own_flag_for_a_bad_scheme(capsys):
     assert code == 2 and out == ""
     assert err.startswith("candidefit: error: --landmarks must be one of ibug68, ") and err.endswith(
         "got 'ibug70'\n")
+
+
+# --- options that do nothing are said so (defects 8, 9) -----------------------------------------
+
+def _warnings(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith("candidefit: warning: ") and ": face 0: " not in ln]
+
+
+def test_detection_options_with_landmarks_are_one_warning(pts, capsys):
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--detector", "dlib",
+                                   "--cnn", "--min-score", 0.3, "--all-faces", "--json"])
+    assert code == 0, err
+    assert _warnings(err) == ["candidefit: warning: --cnn, --min-score and --all-faces are ignored: --landmarks "
+                              "gives the points, nothing is detected"]  # --detector dlib: the default
+
+
+def test_lambda_and_prior_of_a_method_without_the_prior_are_one_warning(pts, capsys):
+    for method, flags in (("DLT-S", ["--lambda", 5]), ("A6-WP", ["--lambda", 5, "--prior", "turn-hinge"])):
+        code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--method", method,
+                                       *flags, "--json"])
+        assert code == 0, err
+        named = "--lambda is" if len(flags) == 2 else "--lambda and --prior are"
+        assert _warnings(err) == [f"candidefit: warning: {named} ignored: method {method} has no topology prior "
+                                  "(the methods with one: DLT-lambda, DLT-S-lambda)"]
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--lambda", 5, "--json"])
+    assert code == 0 and _warnings(err) == []  # DLT-S-lambda uses it
+
+
+def test_scheme_when_detecting_is_one_warning(shared_dir, tmp_path, capsys, fast_detector):
+    code, out, err = _run(capsys, ["fit", shared_dir / "images" / "image_0010.png", "--scheme", "ibug49",
+                                   "-o", tmp_path])
+    assert code == 0, err
+    assert _warnings(err) == ["candidefit: warning: --scheme is ignored: the points of dlib are in its scheme "
+                              "(ibug68); --scheme is the scheme of --landmarks files"]
+
+
+def test_image_without_landmarks_is_an_error_naming_the_way(shared_dir, tmp_path, capsys):
+    photo = shared_dir / "images" / "image_0010.png"
+    code, out, err = _run(capsys, ["fit", "--image", photo, "-o", tmp_path / "o"])
+    assert code == 2 and out == ""
+    assert err == (f"candidefit: error: --image is the photo of --landmarks FILE; to detect the faces of a photo, "
+                   f"give it as IMAGE: candidefit fit {photo}\n")
+    assert not (tmp_path / "o").exists()

@@ -15,11 +15,12 @@ from typing import Annotated, get_type_hints
 
 import typer
 
-from candidefit.cli.common import SCHEMES
+from candidefit.cli.common import SCHEMES, flag_names, warning_line
 from candidefit.errors import InputError
 
 __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
-           "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size"]
+           "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size",
+           "given_flags", "ignored"]
 
 
 @dataclass(frozen=True)
@@ -43,11 +44,18 @@ class Fitting:
         "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")] = "dynamic"
 
     def options(self):
-        """The FitOptions of these options (checked; an option not given keeps the method's default)."""
-        from candidefit.fit.options import merge_options
+        """The FitOptions of these options (checked; an option not given keeps the method's
+        default); one warning line for ``--lambda`` or ``--prior`` given to a method without the
+        topology prior (which ignores them)."""
+        from candidefit.fit.options import METHODS, get_method, merge_options
 
         given = {f.name: getattr(self, f.name) for f in fields(self)}
-        return merge_options(None, {k: v for k, v in given.items() if v is not None})
+        options = merge_options(None, {k: v for k, v in given.items() if v is not None})
+        if not get_method(options.method).prior:
+            with_prior = ", ".join(m.name for m in METHODS.values() if m.prior)
+            ignored(given_flags(self, ("lambda_t", "prior")), f"method {options.method} has no topology prior "
+                    f"(the methods with one: {with_prior})")
+        return options
 
 
 @dataclass(frozen=True)
@@ -83,11 +91,31 @@ class Detection:
         return make_detector(self.detector_name, tracking=tracking, upsample=self.upsample, cnn=self.cnn,
                              detect_scale=self.detect_scale)
 
+    def ignored(self, why: str, *also: str) -> None:
+        """One warning line naming the detection options given (and the flags ``also``), which
+        nothing uses: ``why``."""
+        ignored([*given_flags(self), *also], why)
+
     def used(self) -> dict:
         """The ``detector`` and ``scheme`` keys of every entry of a detected input."""
         from candidefit.photo.detectors import detector_scheme
 
         return {"detector": self.detector_name, "scheme": detector_scheme(self.detector_name)}
+
+
+def given_flags(group: Fitting | Detection, names: tuple[str, ...] | None = None) -> list[str]:
+    """The flags of the fields ``names`` (default: all) of ``group`` whose values are not their
+    defaults: the options given."""
+    flags = flag_names()
+    return [flags[f.name] for f in fields(group)
+            if (names is None or f.name in names) and getattr(group, f.name) != f.default]
+
+
+def ignored(flags: list[str], why: str) -> None:
+    """One warning line ``FLAGS ignored: WHY`` when ``flags`` is not empty."""
+    if flags:
+        names = flags[0] if len(flags) == 1 else f"{', '.join(flags[:-1])} and {flags[-1]} are"
+        warning_line(f"{names if len(flags) > 1 else names + ' is'} ignored: {why}")
 
 
 #: The parameter of a command that :func:`shared_options` expands, and its class.

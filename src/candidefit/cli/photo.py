@@ -140,7 +140,8 @@ def fit(
     all_faces: bool = AllFacesOpt,
     landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) "
                                           "instead of detection."),
-    image: Path | None = typer.Option(None, "--image", help="The photo of the --landmarks (its size, the overlay)."),
+    image: Path | None = typer.Option(None, "--image", help="The photo of the --landmarks (its size, the "
+                                 "overlay); only with --landmarks."),
     image_size: tuple[int, int] | None = ImageSizeOpt,
     scheme: str = SchemeOpt,
     same_person: bool = typer.Option(False, "--same-person", help="Every photo shows one person: one shared shape "
@@ -170,6 +171,7 @@ def fit(
     options = fitting.options()
     m = load_model(model)
     _check_scheme(scheme, m)
+    _warn_ignored(detection, landmarks, scheme, all_faces)
     out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
@@ -205,6 +207,9 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
         photos = [image]
     if landmarks is None and image_size is not None:
         raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
+    if landmarks is None and image is not None:
+        raise InputError("--image is the photo of --landmarks FILE; to detect the faces of a photo, give it as "
+                         f"IMAGE: candidefit fit {image}")
     check_image_size(image_size)
     if landmarks is not None and len(photos) > 1:
         raise InputError(f"--landmarks holds one face of one photo, but {len(photos)} photos were given")
@@ -213,6 +218,18 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
     if landmarks is not None and not photos and image_size is None:
         raise InputError("--landmarks needs the photo (--image IMAGE) or its size (--image-size W H)")
     return photos
+
+
+def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool) -> None:
+    """One warning line for the options ``fit`` does not use: those of detection with
+    ``--landmarks``, ``--scheme`` without (the detector's points have its scheme)."""
+    from candidefit.cli.options import ignored
+
+    if landmarks is not None:
+        detection.ignored("--landmarks gives the points, nothing is detected", *(["--all-faces"] if all_faces else []))
+    elif scheme != SchemeOpt.default:
+        ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
+                f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
 
 
 def _check_scheme(scheme: str, model) -> None:
