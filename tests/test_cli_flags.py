@@ -93,3 +93,19 @@ def test_image_without_landmarks_is_an_error_naming_the_way(shared_dir, tmp_path
     assert err == (f"candidefit: error: --image is the photo of --landmarks FILE; to detect the faces of a photo, "
                    f"give it as IMAGE: candidefit fit {photo}\n")
     assert not (tmp_path / "o").exists()
+
+
+# --- the extra a flag needs, checked before any work (defect 5) ----------------------------------
+
+@pytest.mark.parametrize("command", ["fit", "track"])
+def test_gltf_without_pygltflib_is_one_line_before_any_work(shared_dir, tmp_path, capsys, monkeypatch, command):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pygltflib", None)  # import pygltflib: ImportError, as on a lean install
+    inputs = ([shared_dir / "images" / "obama.jpg", shared_dir / "images" / "biden.jpg"] if command == "fit"
+              else [shared_dir / "videos" / "nosuch.mp4"])
+    code, out, err = _run(capsys, [command, *inputs, "--gltf", "-o", tmp_path / "o", "--json"])
+    assert code == 2 and out.count("\n") <= 3  # nothing fitted (the --json error object at most)
+    assert err == ("candidefit: error: --gltf needs pygltflib, which is not installed: pip install "
+                   "'candidefit[gltf]'\n")
+    assert not (tmp_path / "o").exists()

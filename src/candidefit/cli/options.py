@@ -20,7 +20,7 @@ from candidefit.errors import InputError
 
 __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
            "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size",
-           "given_flags", "ignored"]
+           "given_flags", "ignored", "check_extras"]
 
 
 @dataclass(frozen=True)
@@ -177,6 +177,21 @@ def max_pixels_limit(value: int | None) -> int:
     if value < 0:
         raise InputError(f"--max-pixels must be 0 (no limit) or positive, got {value}")
     return value
+
+
+def check_extras(**flags: bool) -> None:
+    """Refuse, before any work, a flag given (``gltf=True``: ``--gltf``) whose extra is not
+    installed: one line naming the flag and the extra."""
+    import importlib
+
+    needs = {"gltf": ("pygltflib", "gltf")}  # flag: the module, the extra that installs it
+    for flag in (f for f, given in flags.items() if given):
+        module, extra = needs[flag]
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise InputError(f"--{flag} needs {module}, which is not installed: pip install "
+                             f"'candidefit[{extra}]'") from None
 
 
 def check_image_size(image_size: tuple[int, int] | None) -> None:

@@ -43,6 +43,7 @@ from candidefit.cli.options import (
     MaxPixelsOpt,
     ProgressOpt,
     SchemeOpt,
+    check_extras,
     check_image_size,
     max_pixels_limit,
     shared_options,
@@ -164,6 +165,7 @@ def fit(
     from candidefit.photo.pipeline import FaceSearch
 
     _check_mesh_frame(mesh_frame)
+    check_extras(gltf=gltf)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
         check_same_person(all_faces, landmarks)
@@ -361,6 +363,7 @@ def track(
     from candidefit.photo.tracking import TrackOptions
 
     _check_track_options(columns, smooth, settle_frames)
+    check_extras(gltf=gltf)
     options = fitting.options()
     m = load_model(model)
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
