@@ -4,6 +4,7 @@ extras a flag needs checked before any work, ``--json``'s one object."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -105,7 +106,33 @@ def test_gltf_without_pygltflib_is_one_line_before_any_work(shared_dir, tmp_path
     inputs = ([shared_dir / "images" / "obama.jpg", shared_dir / "images" / "biden.jpg"] if command == "fit"
               else [shared_dir / "videos" / "nosuch.mp4"])
     code, out, err = _run(capsys, [command, *inputs, "--gltf", "-o", tmp_path / "o", "--json"])
-    assert code == 2 and out.count("\n") <= 3  # nothing fitted (the --json error object at most)
-    assert err == ("candidefit: error: --gltf needs pygltflib, which is not installed: pip install "
-                   "'candidefit[gltf]'\n")
+    message = "--gltf needs pygltflib, which is not installed: pip install 'candidefit[gltf]'"
+    assert code == 2 and json.loads(out) == {"error": message}  # nothing fitted
+    assert err == f"candidefit: error: {message}\n"
     assert not (tmp_path / "o").exists()
+
+
+# --- --json: one object, also for an error before any input (defect 6) --------------------------
+
+@pytest.mark.parametrize("args, message", [
+    (["fit", "a.jpg", "--method", "FOO"], "--method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, "
+                                          "DLT-lambda, DLT-S-lambda (any case), got 'FOO'"),
+    (["fit", "a.jpg", "--lambda", "abc"], "Invalid value for '--lambda': Input should be a valid number, unable to "
+                                          "parse string as a number (see 'candidefit fit --help')"),
+    (["fit"], "give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H"),
+    (["track", "v.mp4", "--columns", "wide"], "--columns must be long or short, got 'wide'"),
+    (["info", "--model", "/nosuch/m.wfm"], "/nosuch/m.wfm: model file not found (explicit path)"),
+])
+def test_json_with_an_error_before_any_input_prints_one_error_object(capsys, args, message):
+    code, out, err = _run(capsys, [*args, "--json"])
+    assert code == 2
+    assert json.loads(out) == {"error": message}
+    assert err == f"candidefit: error: {message}\n"
+
+
+def test_json_error_object_only_for_a_command_that_takes_json(capsys):
+    code, out, err = _run(capsys, ["model", "path", "--json"])
+    assert code == 2 and out == ""
+    assert err == "candidefit: error: No such option: --json (see 'candidefit model path --help')\n"
+    code, out, err = _run(capsys, ["fit", "a.jpg", "--method", "FOO", "--", "--json"])  # a file named --json
+    assert code == 2 and out == ""

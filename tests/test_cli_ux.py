@@ -203,10 +203,11 @@ def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys)
         "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
         "set is now a subcommand: 'candidefit evaluate --help')"]
     code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
-    assert (code, out) == (2, "")
+    assert code == 2 and list(json.loads(out)) == ["error"]  # --json: the error as its one object
     assert err.splitlines()[0] == "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'"
     if find_spec("mediapipe") is not None:  # without it, the detector is refused first
         assert err.splitlines()[1:] == [f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
+        assert json.loads(out) == {"error": f"{tmp_path / 'none.mp4'}: video file not found"}
 
 
 def test_stdout_lines_escape_odd_file_names(shared_dir, tmp_path, capsys):
@@ -277,9 +278,10 @@ def test_evaluate_real_skips_its_own_outputs_and_needs_an_annotated_photo(shared
     (only_photo / "einstein.jpg").symlink_to(shared_dir / "images" / "einstein.jpg")
     (only_photo / "einstein_overlay.png").symlink_to(shared_dir / "images" / "einstein.jpg")
     code, out, err = _run(capsys, ["evaluate", "real", "--images", only_photo, "--no-detect", "--json"])
-    assert code == 2 and out == "" and err.splitlines() == [
-        f"candidefit: error: {only_photo}: --images: no annotated photo in the folder (an image with its .pts "
-        "annotation beside it)"]
+    message = (f"{only_photo}: --images: no annotated photo in the folder (an image with its .pts annotation "
+               "beside it)")
+    assert code == 2 and json.loads(out) == {"error": message} and err.splitlines() == [
+        f"candidefit: error: {message}"]
 
 
 def test_subsets_json_lists_the_estimable_units_beside_their_counts(model, capsys):

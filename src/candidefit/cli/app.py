@@ -23,6 +23,7 @@ from candidefit.cli.common import (
     ModelOpt,
     cli_message,
     error_line,
+    json_printed,
     stderr_line,
     stdout_line,
 )
@@ -232,15 +233,22 @@ def _sigint_noted() -> Iterator[Callable[[], bool]]:
 
 
 def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
-    """The Typer app, with every error it raises turned into one line and an exit status."""
+    """The Typer app, with every error it raises turned into one line and an exit status (and,
+    for a command given ``--json`` that printed nothing, the JSON object ``{"error": MESSAGE}``)."""
+    args, printed = list(sys.argv[1:] if argv is None else argv), json_printed()
+
+    def failed(message: str, status: int) -> int:
+        error_line(message)
+        if json_printed() == printed and _wants_json(args):
+            _print_json({"error": message})
+        return status
+
     try:
         rc = app(args=argv, prog_name="candidefit", standalone_mode=False)
     except InputError as exc:
-        error_line(cli_message(exc))
-        return 2
+        return failed(cli_message(exc), 2)
     except CandidefitError as exc:
-        error_line(str(exc))
-        return 1
+        return failed(str(exc), 1)
     except typer.Exit as exc:
         return int(exc.exit_code or 0)
     except typer.Abort:  # Typer's answer to end-of-input at a prompt or Ctrl-C
@@ -252,7 +260,8 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
             return _interrupted()
         if not _is_usage_error(exc):
             raise  # a bug: its traceback is the useful report
-        return _usage_error(exc, argv)
+        message = _usage_error(exc, args)
+        return 2 if message is None else failed(message, 2)
     if rc == 130:  # Typer turns KeyboardInterrupt inside a command into exit status 130
         return _interrupted()
     return rc if isinstance(rc, int) else 0
@@ -264,24 +273,24 @@ def _is_usage_error(exc: Exception) -> bool:
     return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
 
 
-def _usage_error(exc: Any, argv: list[str] | None) -> int:
-    """One error line for a usage error, exit status 2 (a group without a command: its help on
-    stdout, then ``candidefit: error: missing command ...``)."""
+def _usage_error(exc: Any, argv: list[str]) -> str | None:
+    """The error message of a usage error (a group without a command: its help on stdout, then
+    the line ``candidefit: error: missing command ...``, and None)."""
     ctx = getattr(exc, "ctx", None)
-    path = getattr(ctx, "command_path", None) or _command_path(sys.argv[1:] if argv is None else argv)
+    path = getattr(ctx, "command_path", None) or " ".join(_command(argv)[1])
     message = exc.format_message().strip()
     if _is_no_args_help(exc):
         if message:  # plain Click formats the help into the message; Typer's rich help is printed already
             sys.stdout.write(message + "\n")
             sys.stdout.flush()
         error_line(f"missing command (the commands are listed above; '{path} --help')")
-        return 2
-    error_line(f"{message.rstrip('.')} (see '{path} --help')")
-    return 2
+        return None
+    return f"{message.rstrip('.')} (see '{path} --help')"
 
 
-def _command_path(argv: list[str]) -> str:
-    """``candidefit`` and the (sub)command names that ``argv`` starts with, for the help hint."""
+def _command(argv: list[str]) -> tuple[Any, list[str]]:
+    """The (sub)command that ``argv`` names, and ``candidefit`` and the names of its path (for
+    the help hint)."""
     group, path = typer.main.get_command(app), ["candidefit"]
     for token in argv:
         sub = getattr(group, "commands", {}).get(token)
@@ -289,7 +298,13 @@ def _command_path(argv: list[str]) -> str:
             break
         group = sub
         path.append(token)
-    return " ".join(path)
+    return group, path
+
+
+def _wants_json(argv: list[str]) -> bool:
+    """``argv`` gives ``--json`` (before any ``--``) to a command that takes it."""
+    given = argv[:argv.index("--")] if "--" in argv else argv
+    return "--json" in given and any("--json" in p.opts for p in _command(given)[0].params)
 
 
 def _is_no_args_help(exc: Exception) -> bool:

@@ -13,9 +13,10 @@ import typer
 
 from candidefit.util.paths import output_folder, shown_path
 
-__all__ = ["ModelOpt", "JsonOpt", "print_json", "flag_names", "cli_message", "error_line", "warning_line",
-           "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES", "output_folder",
-           "output_kept_only_if_written", "capped_to_cpus", "note_cold_kernels", "interruptible", "printable"]
+__all__ = ["ModelOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message", "error_line",
+           "warning_line", "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES",
+           "output_folder", "output_kept_only_if_written", "capped_to_cpus", "note_cold_kernels", "interruptible",
+           "printable"]
 
 #: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
 #: in when the help is shown (no NumPy import at start-up).
@@ -81,6 +82,16 @@ def print_json(obj) -> None:
     text = json.dumps(obj, indent=2, allow_nan=False) + "\n"  # ASCII (ensure_ascii)
     with signals_deferred():
         _write_all(text)
+    _JSON_PRINTED[0] += 1
+
+
+#: How many objects :func:`print_json` has written (in this process).
+_JSON_PRINTED = [0]
+
+
+def json_printed() -> int:
+    """How many JSON objects :func:`print_json` has written so far (in this process)."""
+    return _JSON_PRINTED[0]
 
 
 def _write_all(text: str) -> None:
