@@ -400,7 +400,9 @@ PTS_OK = "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n"
     ("a.csv", "1,2\nNaN,4\n", 2, "not finite"),
     ("a.csv", "1,2\n-inf,4\n", 2, "not finite"),
     ("a.csv", "index,x,y\n0,1,2\n0,3,4\n", 3, "listed twice"),
-    ("a.csv", "index,x,y\n0,1,2\n5,3,4\n", 3, "out of range"),
+    ("a.csv", "index,x,y\n0,1,2\n5,3,4\n", 3, r"^.*a\.csv:3: point index 1 missing: 2 points have the indices "
+                                             r"0\.\.1 \(0-based\), but this line has 5$"),
+    ("a.csv", "index,x,y\n1,1,2\n2,3,4\n", 3, r"point index 0 missing: .* but this line has 2$"),  # 1-based
     ("a.csv", "x,y\n", 1, "no points"),
     ("a.csv", "1\n2\n", 1, "columns"),
     ("a.json", "[[1, 2],\n [3, 4],\n [5]]", 3, r"must be \[x, y\]"),
@@ -492,3 +494,20 @@ def test_unknown_unit_names_the_model_file(model, tmp_path):
     with pytest.raises(InputError, match=r"unknown animation unit 'AUV3' \(the model has 3 animation units") as ei:
         few.animation_unit_index("AUV3")
     assert ei.value.path == str(tmp_path / "few.wfm")
+
+
+def test_a_csv_missing_an_index_names_it(tmp_path):
+    """``index,x,y`` without index 30 (67 rows, 0-66 but 30): the message is the missing index,
+    not only that 67 is out of range (a new user's report: ``idx_gap.csv:68: point index 67 out of
+    range 0..66``)."""
+    rows = [f"{j},{j}.5,{2 * j}" for j in range(68) if j != 30]
+    p = _write(tmp_path, "idx_gap.csv", "index,x,y\n" + "\n".join(rows) + "\n")
+    with pytest.raises(InputError) as ei:
+        read_landmarks(p)
+    assert str(ei.value) == (f"{p}:68: point index 30 missing: 67 points have the indices 0..66 (0-based), but this "
+                             "line has 67")
+    many = [f"{j},1,2" for j in range(10, 20)]
+    p = _write(tmp_path, "many.csv", "index,x,y\n" + "\n".join(many) + "\n")
+    with pytest.raises(InputError, match=r"many\.csv:2: point indices 0, 1, 2, 3, 4, \.\.\. missing: 10 points have "
+                                         r"the indices 0\.\.9 \(0-based\), but this line has 10$"):
+        read_landmarks(p)

@@ -125,17 +125,28 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             idx.append(_int_cell(cells[icol], "point index", path, ln))
     out = np.array(pts, dtype=np.float64).reshape(-1, 2)
     if icol is not None:
-        where: dict[int, int] = {}
-        for k, (j, ln) in enumerate(zip(idx, lns, strict=True)):
-            if not 0 <= j < len(idx):
-                raise InputError(f"point index {j} out of range 0..{len(idx) - 1} (indices are 0-based)", path, ln)
-            if j in where:
-                raise InputError(f"point index {j} listed twice (first on line {lns[where[j]]})", path, ln)
-            where[j] = k
-        order = np.array([where[j] for j in range(len(idx))])
+        order = _index_order(idx, lns, path)
         out = out[order]
         lns = [lns[k] for k in order]
     return out, lns
+
+
+def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
+    """The rows of the point indices ``idx`` (on lines ``lns``) in index order; InputError for an
+    index listed twice, or missing (named, on the line of the first index out of range)."""
+    where: dict[int, int] = {}
+    for k, (j, ln) in enumerate(zip(idx, lns, strict=True)):
+        if j in where:
+            raise InputError(f"point index {j} listed twice (first on line {lns[where[j]]})", path, ln)
+        where[j] = k
+    n = len(idx)
+    missing = [j for j in range(n) if j not in where]
+    if missing:  # as many indices as points, none twice: one is out of range for each one missing
+        k = next(k for k, j in enumerate(idx) if not 0 <= j < n)
+        shown = ", ".join(map(str, missing[:5])) + (", ..." if len(missing) > 5 else "")
+        raise InputError(f"point {'index' if len(missing) == 1 else 'indices'} {shown} missing: {n} points have "
+                         f"the indices 0..{n - 1} (0-based), but this line has {idx[k]}", path, lns[k])
+    return np.array([where[j] for j in range(n)])
 
 
 def _skip_ws(text: str, i: int) -> int:
