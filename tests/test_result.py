@@ -451,3 +451,19 @@ def test_export_result_without_pose_is_in_model_coordinates(fits, tmp_path):
     np.testing.assert_allclose(m.vertices, good.mesh.v_hat, rtol=0, atol=1e-9)
     with pytest.raises(InputError, match="unknown mesh file type '.gltf'"):
         good.export(tmp_path / "face.gltf")
+
+
+@pytest.mark.parametrize("name", ["face.obj", "face.ply", "face.morph.glb"])
+def test_export_makes_the_folders_it_lacks_as_every_writer(fits, model, tmp_path, name):
+    """``export("/nosuch/dir/face.obj")`` makes the folder, as ``write_pts``, ``TrackResult.to_gltf``
+    and the command line's outputs do (one rule: :func:`candidefit.util.atomic.write_file`); a
+    folder that cannot be made (a file in its place) is an InputError naming the path."""
+    if name.endswith(".glb"):
+        pytest.importorskip("pygltflib")
+    r = fits["projective"]
+    flat, deep = r.export(tmp_path / name, model=model), r.export(tmp_path / "a" / "b" / name, model=model)
+    assert deep == tmp_path / "a" / "b" / name and deep.read_bytes() == flat.read_bytes()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InputError) as exc:
+        r.export(tmp_path / "file" / "sub" / name, model=model)
+    assert str(tmp_path / "file" / "sub" / name) in str(exc.value)

@@ -242,7 +242,8 @@ class FitResult:
 
     def export(self, path, file_type: str | None = None, *, frame: str = "y-up", vertex_colors=None,
                model: CandideModel | None = None) -> Path:
-        """Write the fitted mesh to ``path`` atomically, the format by its suffix (or ``file_type``).
+        """Write the fitted mesh to ``path`` atomically, the format by its suffix (or ``file_type``),
+        making the folders it lacks (as every writer: :func:`candidefit.util.atomic.write_file`).
 
         ``.obj``, ``.ply``, ``.glb``, ``.off``, ``.stl``: the mesh in the head pose's ``frame``
         (``"y-up"``: x right, y up, z toward the viewer; ``"camera"``: OpenCV's), model
@@ -256,7 +257,7 @@ class FitResult:
         ------
         InputError
             Unknown file type (naming ``path``) or frame, a non-finite mesh, another model, no
-            pygltflib, or the file cannot be written.
+            pygltflib, or the file (or a folder it lacks) cannot be written (naming ``path``).
         """
         if file_type == MORPH_GLB or (file_type is None and str(path).lower().endswith("." + MORPH_GLB)):
             return write_file(path, self._glb_bytes(model))
