@@ -402,6 +402,23 @@ def test_tiny_and_huge_coordinates(model, f10):
     r0 = fit_landmarks(f10, "ibug68", model, method="A6-WP")
     small = fit_landmarks((f10 - f10.mean(0)) * 1e-3, "ibug68", model, method="A6-WP")
     assert small.diagnostics.reprojection_rmse_px / 1e-3 == pytest.approx(r0.diagnostics.reprojection_rmse_px, rel=1e-6)
+    assert "small_face" in _codes(small) and "small_face" not in _codes(r0)
+
+
+@pytest.mark.parametrize("shrink, warned", [(1, False), (15, False), (16, True), (100, True)])
+def test_a_face_of_a_few_pixels_carries_a_warning(model, f10, shrink, warned):
+    """image_0010's points shrunk 100x (a 3 px face) fitted with an RMS error of 0.06 px and no
+    warning; below an RMS radius of 7 px (its 50 paired points: 110 px / 15.7; an inter-ocular
+    distance of about 10 px) the result says that a pixel of landmark error weighs much."""
+    c = f10.mean(axis=0)
+    r = fit_landmarks(c + (f10 - c) / shrink, "ibug68", model, image_size=IMAGE_0010)
+    small = [w for w in r.warnings if w.code == "small_face"]
+    assert len(small) == int(warned)
+    if warned:
+        rho = 109.864 / shrink
+        assert small[0].message == (f"the feature points' RMS radius is {rho:.3g} px (below 7 px, an inter-ocular "
+                                    "distance of about 10 px): a pixel of landmark error turns the pose and units "
+                                    "far; landmarks in other units than pixels?")
 
 
 def test_degenerate_geometry_messages_name_the_check(model, f10):

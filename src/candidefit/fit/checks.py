@@ -19,10 +19,10 @@ import numpy as np
 if TYPE_CHECKING:
     from candidefit.fit.procedures import FitState
 
-__all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "FOCAL_RANGE", "MAX_YAW_DEG",
-           "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO", "MAX_POSE_ANISOTROPY",
-           "rms_radius", "centred_points", "numeric_warnings", "fit_checks", "pose_checks", "plausibility_checks",
-           "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values"]
+__all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "MIN_FACE_RADIUS_PX", "FOCAL_RANGE",
+           "MAX_YAW_DEG", "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO",
+           "MAX_POSE_ANISOTROPY", "rms_radius", "centred_points", "numeric_warnings", "fit_checks", "pose_checks",
+           "plausibility_checks", "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values"]
 
 #: Every warning code, with what it means. A result's ``warnings`` hold only these codes.
 WARNING_CODES: dict[str, str] = {
@@ -46,6 +46,8 @@ WARNING_CODES: dict[str, str] = {
                      "units are named)",
     "outlier_landmark": "a feature point lies far from where the mean face puts it, relative to the "
                         "others (robust z-score; the landmark is named): a misplaced point?",
+    "small_face": "the feature points' RMS radius is below 7 px (an iBUG inter-ocular distance of "
+                  "about 10 px): a pixel of landmark error turns the pose and units far",
     "pose_unreliable": "no rigid turn of the fitted face explains the feature points: they need a 2D "
                        "stretch of more than 20% in one direction (the pose's anisotropy > 1.2); the head "
                        "pose may be off by more than 10°",
@@ -57,6 +59,10 @@ OUTSIDE_MARGIN = 0.10
 #: at most 0.11 over every method on the demo photos, 0.14 over the synthetic evaluation with
 #: its sweeps (A6-WP); random points give about 1.
 MAX_RMSE_RATIO = 0.25
+#: Smallest RMS radius (pixels) of the feature points of a face the fit can say much about: an
+#: iBUG inter-ocular distance of about 10 px (measured 1.44 and 1.66 times the RMS radius of
+#: ibug68's paired points on einstein.pts and image_0010.pts).
+MIN_FACE_RADIUS_PX = 7.0
 #: Plausible pinhole focal lengths, in units of the image's larger side (fields of view of
 #: about 2° to 160°); the pinhole fit keeps the estimated focal length inside.
 FOCAL_RANGE = (0.1, 30.0)
@@ -191,6 +197,10 @@ def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, ima
             out.append(FitWarning("landmarks_outside_image", f"{int(outside.sum())} of {len(f)} feature points "
                                   f"lie more than {m:.0f} px outside the {w} x {h} image"))
     rho = rms_radius(f) if rho is None else rho
+    if rho < MIN_FACE_RADIUS_PX:
+        out.append(FitWarning("small_face", f"the feature points' RMS radius is {rho:.3g} px (below "
+                              f"{MIN_FACE_RADIUS_PX:g} px, an inter-ocular distance of about 10 px): a pixel of "
+                              "landmark error turns the pose and units far; landmarks in other units than pixels?"))
     rmse = math.sqrt(mse)
     if rmse > MAX_RMSE_RATIO * rho:
         out.append(FitWarning("large_reprojection_error", f"RMS reprojection error {rmse:.3g} px is "
