@@ -440,8 +440,8 @@ def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, 
                            "--image-size", "817", "1024", "-o", tmp_path],
                           env=env, capture_output=True, text=True, timeout=120)
     assert cold.returncode == 2 and cold.stderr.splitlines()[0] == (
-        "candidefit: compiling the fitting kernels into numba's cache (once; 15 s to 2 min, the longer the busier "
-        "the machine)...")
+        "candidefit: compiling the fitting kernels into numba's cache (once; about 30 s, longer on a busy "
+        "machine)...")
     base = ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image-size", 817, 1024, "--json",
             "--model", shared_dir / "candide3" / "candide3.wfm"]
     _run(capsys, base)  # compiled (and cached) by now in this process's cache

@@ -163,10 +163,10 @@ def note_cold_kernels() -> None:
     from candidefit.fit.kernels import cache_is_cold
 
     if cache_is_cold():
-        # measured cold (a fresh NUMBA_CACHE_DIR): 11-16 s of CPU time; wall 15 s idle, 27 s at load 6 on 2 CPUs,
-        # 46-84 s reported on a busier machine
-        stderr_line("candidefit: compiling the fitting kernels into numba's cache (once; 15 s to 2 min, the longer "
-                    "the busier the machine)...")
+        # measured cold (a fresh NUMBA_CACHE_DIR): 11-16 s of CPU time; wall 12-15 s idle, 27-28 s at load 6 on
+        # 2 CPUs, 46-84 s reported on a busier machine (the figure of README and docs/guide.md)
+        stderr_line("candidefit: compiling the fitting kernels into numba's cache (once; about 30 s, longer on a "
+                    "busy machine)...")
 
 
 def capped_to_cpus(value: int, flag: str) -> int:
