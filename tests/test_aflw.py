@@ -226,7 +226,7 @@ def test_pose_metrics_se_coverage_and_warned_counts():
     assert "se_coverage" not in pose_metrics([_rec(0.0, (1.0, 0.0, 0.0))])
 
 
-@pytest.mark.parametrize("missing, left_out", [("eos", {"eos", "solvepnp"}), ("cv2", {"solvepnp"})])
+@pytest.mark.parametrize("missing, left_out", [("eos", {"eos"}), ("cv2", {"solvepnp"})])
 def test_a_missing_extra_leaves_its_baseline_out_with_one_line_naming_the_extra(monkeypatch, missing, left_out):
     import importlib.util
 
@@ -241,6 +241,41 @@ def test_a_missing_extra_leaves_its_baseline_out_with_one_line_naming_the_extra(
     assert set(got) == {"eos", "solvepnp"} - left_out and len(lines) == len(left_out)
     extra = "candidefit[eos]" if missing == "eos" else "candidefit[image]"
     assert all(ln.startswith("baseline ") and extra in ln for ln in lines), lines
+
+
+def test_the_solvepnp_points_are_read_without_eos_as_eos_reads_them(monkeypatch, tmp_path):
+    """solvePnP's 68 Surrey Face Model points come from the model files alone (a lean install
+    without eos-py runs the solvePnP baseline): the same points as through eos's own readers; a
+    file that is not the model is an InputError naming the folder."""
+    import shutil
+    import sys
+
+    from candidefit.errors import InputError
+    from candidefit.evaluation import aflw
+
+    if not (EOS_DIR / "sfm_shape_3448.bin").is_file():
+        pytest.skip(f"no Surrey Face Model in {EOS_DIR}")
+    with monkeypatch.context() as mp:
+        mp.setitem(sys.modules, "eos", None)  # import eos: ImportError
+        pts = aflw.sfm_ibug_points(EOS_DIR)
+    assert pts.shape == (68, 3) and [k for k in range(68) if np.isnan(pts[k, 0])] == [60, 64]
+    eos = pytest.importorskip("eos")
+    mean = np.asarray(eos.morphablemodel.load_model(str(EOS_DIR / "sfm_shape_3448.bin")).get_shape_model()
+                      .get_mean(), float).reshape(-1, 3)
+    assert np.array_equal(aflw._sfm_mean(EOS_DIR / "sfm_shape_3448.bin"), mean)
+    mapper = eos.core.LandmarkMapper(str(EOS_DIR / "ibug_to_sfm.txt"))
+    for k in range(17, 68):  # the points of the mapping (the jaw is on the model's outline)
+        v = mapper.convert(str(k + 1))
+        assert (v is None and np.isnan(pts[k, 0])) or np.array_equal(pts[k], mean[int(v)])
+    bad = tmp_path / "sfm"
+    shutil.copytree(EOS_DIR, bad)
+    bad.chmod(0o755)
+    (bad / "sfm_shape_3448.bin").chmod(0o644)
+    (bad / "sfm_shape_3448.bin").write_bytes(b"\x01\x00\x00\x00\x05\x00\x00\x00\x01\x00\x00\x00")
+    with pytest.raises(InputError, match="the Surrey Face Model files cannot be read: .*not a Surrey Face Model file"
+                       ) as exc:
+        aflw.sfm_ibug_points(bad)
+    assert exc.value.path == str(bad)
 
 
 # ------------------------------------------------------------------------------------------ reading

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -131,30 +132,44 @@ def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
     """The 68 iBUG points (68, 3) of the Surrey Face Model's mean shape (model units: mm): the
     vertices of ``ibug_to_sfm.txt``, the jaw (1-8, 10-17) on ``sfm_model_contours.json``'s outline
     (:func:`_jaw_vertices`); NaN for the two inner mouth corners (61, 65), which have no vertex.
+    Read without eos (:func:`_sfm_mean`, the mapping's TOML): solvePnP needs only OpenCV.
 
     Raises
     ------
     InputError
         A missing or malformed model file (naming it).
     """
-    import eos
+    import tomllib
 
     eos_dir = Path(eos_dir)
     try:
-        mean = np.asarray(eos.morphablemodel.load_model(str(eos_dir / "sfm_shape_3448.bin"))
-                          .get_shape_model().get_mean(), float).reshape(-1, 3)
-        mapper = eos.core.LandmarkMapper(str(eos_dir / "ibug_to_sfm.txt"))
+        mean = _sfm_mean(eos_dir / "sfm_shape_3448.bin")
+        mapping = {int(k): int(v) for k, v in tomllib.loads((eos_dir / "ibug_to_sfm.txt").read_text(
+            encoding="utf-8"))["landmark_mappings"].items()}
         contour = json.loads((eos_dir / "sfm_model_contours.json").read_text())["model_contour"]
-    except (OSError, RuntimeError, ValueError, KeyError) as exc:
+        chin = mapping[9]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"the Surrey Face Model files cannot be read: {exc}", eos_dir) from None
     out = np.full((68, 3), np.nan)
     for k in range(68):
-        if mapper.convert(str(k + 1)) is not None:
-            out[k] = mean[int(mapper.convert(str(k + 1)))]
-    chin = int(mapper.convert("9"))
+        if k + 1 in mapping:
+            out[k] = mean[mapping[k + 1]]
     out[0:8] = mean[_jaw_vertices(mean, contour["right_contour"], chin)]
     out[16:8:-1] = mean[_jaw_vertices(mean, contour["left_contour"], chin)]
     return out
+
+
+def _sfm_mean(path: Path) -> np.ndarray:
+    """The mean shape (N, 3) of a Surrey Face Model file: eos's binary (cereal) form starts with
+    a version (uint32) and the shape model's mean, its rows and columns (int32) and float32
+    values; ValueError when it does not (tests/test_aflw.py checks it against eos's reader)."""
+    data = path.read_bytes()
+    if len(data) < 12:
+        raise ValueError(f"{path}: too short for a Surrey Face Model file")
+    _, rows, cols = struct.unpack_from("<Iii", data)
+    if cols != 1 or rows <= 0 or rows % 3 or len(data) < 12 + 4 * rows:
+        raise ValueError(f"{path}: not a Surrey Face Model file (eos's binary form)")
+    return np.frombuffer(data, "<f4", rows, 12).astype(np.float64).reshape(-1, 3)
 
 
 def _pnp_camera(image_size) -> np.ndarray:
@@ -318,18 +333,14 @@ def _run_face(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
 
 def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str, ...]:
     """The baselines that can run, one warning line per one left out naming what it needs: eos needs
-    eos-py, solvePnP OpenCV and eos-py (to read the Surrey Face Model's mean shape), both the model
-    files in ``eos_dir``."""
+    eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``."""
     from importlib.util import find_spec
 
-    needs = {"eos": ("eos",), "solvepnp": ("cv2", "eos")}
+    needs = {"eos": "eos", "solvepnp": "cv2"}
     out = []
     for name in BASELINES:
-        modules = needs[name]
-        lacking = [m for m in modules if find_spec(m) is None]
-        if lacking:
-            extra = _EXTRAS["solvepnp" if lacking[0] == "cv2" else "eos"]
-            warn(f"baseline {name} left out: it needs {lacking[0]}: {extra}")
+        if find_spec(needs[name]) is None:
+            warn(f"baseline {name} left out: it needs {needs[name]}: {_EXTRAS[name]}")
         elif not (Path(eos_dir) / "sfm_shape_3448.bin").is_file():
             warn(f"baseline {name} left out: no Surrey Face Model in {eos_dir} (sfm_shape_3448.bin)")
         else:
