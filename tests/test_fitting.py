@@ -512,9 +512,9 @@ def test_fitter_validates_and_precomputes_once(model, face, monkeypatch):
         assert str(exc.value) == ("method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, DLT-lambda, "
                                   "DLT-S-lambda (any case), got 'nope'")
     for bad in ("foo", None):  # a bad scheme, as fit_landmarks and Fitter take it
-        for make, kw in ((Fitter, {}), (lambda m, s: fit_landmarks(f, s, m, image_size=(640, 480)), {})):
+        for make in (Fitter, lambda m, s: fit_landmarks(f, s, m, image_size=(640, 480))):
             with pytest.raises(InputError) as exc:
-                make(model, bad, **kw)
+                make(model, bad)
             assert exc.value.param == "scheme" and "--" not in str(exc.value)
 
 
