@@ -128,7 +128,10 @@ def test_track_json_on_stdout_has_the_keys_of_the_manifest(small_photo, tmp_path
     (["--upsample", 9], "--upsample must be an integer from 0 to 4"),
     (["--min-score", "nan"], "--min-score must be a finite number"),
     (["--detector", "bogus"], "--detector must be one of dlib, mediapipe"),
-    (["--scheme", "bogus"], "--scheme: unknown landmark scheme 'bogus'"),
+    (["--scheme", "bogus"], "--scheme must be one of ibug68, ibug49, muct68, mediapipe468, mediapipe478, all or a "
+                            "CSV file with header 'point,vertex[,contour]', got 'bogus'"),
+    (["--method", "FOO"], "--method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, DLT-lambda, DLT-S-lambda "
+                          "(any case), got 'FOO'"),
 ])
 def test_an_option_error_is_one_line_before_any_input(small_photo, tmp_path, capsys, args, flag):
     code, out, err = _run(capsys, ["fit", small_photo, tmp_path / "nosuch.jpg", "-o", tmp_path, *args])
@@ -200,10 +203,11 @@ def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys)
         "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
         "set is now a subcommand: 'candidefit evaluate --help')"]
     code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
-    assert (code, out) == (2, "")
+    assert code == 2 and list(json.loads(out)) == ["error"]  # --json: the error as its one object
     assert err.splitlines()[0] == "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'"
     if find_spec("mediapipe") is not None:  # without it, the detector is refused first
         assert err.splitlines()[1:] == [f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
+        assert json.loads(out) == {"error": f"{tmp_path / 'none.mp4'}: video file not found"}
 
 
 def test_stdout_lines_escape_odd_file_names(shared_dir, tmp_path, capsys):
@@ -274,9 +278,10 @@ def test_evaluate_real_skips_its_own_outputs_and_needs_an_annotated_photo(shared
     (only_photo / "einstein.jpg").symlink_to(shared_dir / "images" / "einstein.jpg")
     (only_photo / "einstein_overlay.png").symlink_to(shared_dir / "images" / "einstein.jpg")
     code, out, err = _run(capsys, ["evaluate", "real", "--images", only_photo, "--no-detect", "--json"])
-    assert code == 2 and out == "" and err.splitlines() == [
-        f"candidefit: error: {only_photo}: --images: no annotated photo in the folder (an image with its .pts "
-        "annotation beside it)"]
+    message = (f"{only_photo}: --images: no annotated photo in the folder (an image with its .pts annotation "
+               "beside it)")
+    assert code == 2 and json.loads(out) == {"error": message} and err.splitlines() == [
+        f"candidefit: error: {message}"]
 
 
 def test_subsets_json_lists_the_estimable_units_beside_their_counts(model, capsys):
@@ -435,8 +440,8 @@ def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, 
                            "--image-size", "817", "1024", "-o", tmp_path],
                           env=env, capture_output=True, text=True, timeout=120)
     assert cold.returncode == 2 and cold.stderr.splitlines()[0] == (
-        "candidefit: compiling the fitting kernels into numba's cache (once; 15 s to 2 min, the longer the busier "
-        "the machine)...")
+        "candidefit: compiling the fitting kernels into numba's cache (once; about 30 s, longer on a busy "
+        "machine)...")
     base = ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image-size", 817, 1024, "--json",
             "--model", shared_dir / "candide3" / "candide3.wfm"]
     _run(capsys, base)  # compiled (and cached) by now in this process's cache

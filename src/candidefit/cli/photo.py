@@ -42,6 +42,7 @@ from candidefit.cli.options import (
     MaxPixelsOpt,
     ProgressOpt,
     SchemeOpt,
+    check_extras,
     check_image_size,
     max_pixels_limit,
     shared_options,
@@ -139,7 +140,8 @@ def fit(
     all_faces: bool = AllFacesOpt,
     landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) "
                                           "instead of detection."),
-    image: Path | None = typer.Option(None, "--image", help="The photo of the --landmarks (its size, the overlay)."),
+    image: Path | None = typer.Option(None, "--image", help="The photo of the --landmarks (its size, the "
+                                 "overlay); only with --landmarks."),
     image_size: tuple[int, int] | None = ImageSizeOpt,
     scheme: str = SchemeOpt,
     same_person: bool = typer.Option(False, "--same-person", help="Every photo shows one person: one shared shape "
@@ -162,6 +164,7 @@ def fit(
     from candidefit.photo.pipeline import FaceSearch
 
     _check_mesh_frame(mesh_frame)
+    check_extras(gltf=gltf)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
         check_same_person(all_faces, landmarks)
@@ -169,6 +172,7 @@ def fit(
     options = fitting.options()
     m = load_model(model)
     _check_scheme(scheme, m)
+    _warn_ignored(detection, landmarks, scheme, all_faces)
     out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
@@ -204,6 +208,9 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
         photos = [image]
     if landmarks is None and image_size is not None:
         raise InputError("--image-size needs --landmarks (detection needs the photo itself)")
+    if landmarks is None and image is not None:
+        raise InputError("--image is the photo of --landmarks FILE; to detect the faces of a photo, give it as "
+                         f"IMAGE: candidefit fit {image}")
     check_image_size(image_size)
     if landmarks is not None and len(photos) > 1:
         raise InputError(f"--landmarks holds one face of one photo, but {len(photos)} photos were given")
@@ -214,14 +221,27 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
     return photos
 
 
+def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool) -> None:
+    """One warning line for the options ``fit`` does not use: those of detection with
+    ``--landmarks``, ``--scheme`` without (the detector's points have its scheme)."""
+    from candidefit.cli.options import ignored
+
+    if landmarks is not None:
+        detection.ignored("--landmarks gives the points, nothing is detected", *(["--all-faces"] if all_faces else []))
+    elif scheme != SchemeOpt.default:
+        ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
+                f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
+
+
 def _check_scheme(scheme: str, model) -> None:
     """Refuse an unknown ``--scheme``, also when it is not used (detection)."""
     from candidefit.fit.schemes import get_scheme
 
     try:
         get_scheme(scheme, model)
-    except InputError as exc:
-        raise InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
+    except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
+        named = exc.named("--scheme")
+        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
@@ -342,6 +362,7 @@ def track(
     from candidefit.photo.tracking import TrackOptions
 
     _check_track_options(columns, smooth, settle_frames)
+    check_extras(gltf=gltf)
     options = fitting.options()
     m = load_model(model)
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
