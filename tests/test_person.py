@@ -120,7 +120,7 @@ def test_a_bad_view_is_left_out_and_named(model, ibug, fitter, generator):
     assert "img2.jpg left out of the shared shape: large_reprojection_error, camera_degenerate" in messages
     assert any(m.startswith("short.jpg left out of the shared shape: bad input: 3 landmarks given")
                for m in messages)
-    assert set(joint.left_out) == {"img2.jpg", "short.jpg"}
+    assert set(joint.left_out) == {2, 5}
     assert joint.used == ("img0.jpg", "img1.jpg", "img3.jpg", "img4.jpg")
     assert joint.results[5] is None
     assert "large_reprojection_error" in [w.code for w in joint.results[2].warnings]  # its own fit, reported
@@ -197,6 +197,23 @@ def test_identity_transfer_without_whole_shots_is_empty():
 
 
 # ------------------------------------------------------------------------------------------
+def test_views_are_told_apart_by_index_and_a_bad_scheme_leaves_its_view_out(fitter, generator):
+    _, views = synthetic_person(generator, 1, n=2)
+    (lm, size), (lm1, size1) = views
+    items = [PersonView(lm, size, name="img"), PersonView(np.full((68, 2), np.nan), size, name="img"),
+             PersonView(lm1, size1, scheme="bogus", name="other")]
+    with pytest.warns(UserWarning) as record:
+        joint = fitter.fit_person(items)
+    assert set(joint.left_out) == {1, 2} and joint.used == ("img",)
+    assert joint.left_out[1].startswith("bad input: landmark coordinates must be finite")
+    assert joint.left_out[2].startswith("bad input: scheme must be one of")
+    assert [str(w.message).split(":")[0] for w in record] == ["img left out of the shared shape"] + [
+        "other left out of the shared shape"]
+    assert joint.results[0] is not None and joint.results[1] is None and joint.results[2] is None
+    alone = fitter.fit_person([items[0]])
+    assert np.array_equal(joint.shape, alone.shape)  # view 0 alone made the shape
+
+
 # candidefit fit IMAGE... --same-person
 # ------------------------------------------------------------------------------------------
 
@@ -236,6 +253,7 @@ def test_cli_same_person_photo_without_a_face_is_one_error_line(shared_dir, tmp_
     assert err.splitlines() == [f"candidefit: error: {blank}: no face found (try --upsample 2 or --cnn)"]
     d = json.loads(out)
     assert d["same_person"]["photos"] == 2 and d["same_person"]["used"] == [str(photo)]
+    assert d["same_person"]["left_out"] == {str(blank): "no face found"}
     assert json.loads((tmp_path / "out" / "obama.json").read_text())["same_person"] == d["same_person"]
     assert not (tmp_path / "out" / "blank.json").exists()
 

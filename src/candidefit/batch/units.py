@@ -249,8 +249,8 @@ class MuctChunk(WorkUnit):
             return [(*self._fit(state, options, k), None) for k in ks]
         share = (time.perf_counter() - t) / len(ks)
         out = []
-        for view, res in zip(views, joint.results, strict=True):
-            why = joint.left_out.get(str(view.name))
+        for i, res in enumerate(joint.results):
+            why = joint.left_out.get(i)
             error = None if res is not None else " ".join(str(why).removeprefix("bad input: ").split())
             out.append((res, error, share, None if why else person))
         return out

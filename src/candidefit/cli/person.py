@@ -31,20 +31,21 @@ def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
 def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
     """The shape fitted jointly from the picked face of each photo (``fit_kw``: the keywords of
     :func:`candidefit.photo.pipeline.fit_image`), as ``{"shape", "shape_se", "photos", "used",
-    "left_out"}``; a photo whose face is left out gets one warning line (one without a face, or
-    that fails, is not used: its own error is reported when it is fitted). None when no photo has
-    a face."""
+    "left_out"}`` (``left_out``: photo → why); a photo whose face is left out gets one warning
+    line (one without a face, or that fails, is left out too: its own error is reported when it is
+    fitted). None when no photo has a face."""
     from candidefit.fit.fitter import Fitter
     from candidefit.fit.person import PersonView
     from candidefit.photo.pipeline import fit_image
 
-    views = []
+    views, faceless = [], {}
     for path in photos:
         try:
             res = fit_image(path, detector, **fit_kw)
         except Exception:  # noqa: BLE001 - reported against the photo when it is fitted
             res = None
         if res is None or not res.faces:
+            faceless[str(path)] = "no face found" if res is not None else "its fit failed"
             continue
         face = res.faces[0]
         views.append(PersonView(face.landmarks, res.image_size, face.scheme, str(path)))
@@ -58,7 +59,7 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
         warning_line(printable(str(w.message)))
     se = [float(x) if math.isfinite(x) else None for x in person.shape_se]  # NaN: a unit no photo estimates
     return {"shape": person.shape.tolist(), "shape_se": se, "photos": len(photos), "used": list(person.used),
-            "left_out": person.left_out}
+            "left_out": {**faceless, **{person.names[k]: why for k, why in person.left_out.items()}}}
 
 
 def parse_identity(value: str | None, settle_frames: int, share_shape: bool, model):

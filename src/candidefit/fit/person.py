@@ -32,7 +32,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 import numpy as np
 from scipy.linalg import lapack
@@ -80,23 +80,23 @@ class PersonFit:
         own fit (None when its input was bad).
     names : tuple of str
     left_out : dict
-        Name → why, for the views the shared shape was not estimated from.
+        View index → why, for the views the shared shape was not estimated from.
     """
 
     shape: np.ndarray
     shape_se: np.ndarray
     results: tuple[FitResult | None, ...]
     names: tuple[str, ...]
-    left_out: dict[str, str]
+    left_out: dict[int, str]
 
     @property
     def used(self) -> tuple[str, ...]:
         """The names of the views the shared shape was estimated from.
 
-        >>> PersonFit(np.zeros(14), np.zeros(14), (None, None), ("a.jpg", "b.jpg"), {"b.jpg": "bad input"}).used
+        >>> PersonFit(np.zeros(14), np.zeros(14), (None, None), ("a.jpg", "b.jpg"), {1: "bad input"}).used
         ('a.jpg',)
         """
-        return tuple(n for n in self.names if n not in self.left_out)
+        return tuple(n for k, n in enumerate(self.names) if k not in self.left_out)
 
 
 def _as_view(item, k: int) -> PersonView:
@@ -107,15 +107,19 @@ def _as_view(item, k: int) -> PersonView:
     return PersonView(item, name=f"view {k}")
 
 
-def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter]:
-    """Each view's Fitter: ``fitter``, or one of its model and options per other scheme (made once)."""
+def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter | InputError]:
+    """Each view's Fitter: ``fitter``, or one of its model and options per other scheme (made
+    once); the InputError of a scheme that is not one."""
     from candidefit.fit.fitter import Fitter
 
     made: dict = {}
     for v in views:
         if v.scheme is not None and v.scheme is not fitter.scheme and v.scheme != fitter.scheme \
                 and v.scheme not in made:
-            made[v.scheme] = Fitter(fitter.model, v.scheme, fitter.options)
+            try:
+                made[v.scheme] = Fitter(fitter.model, v.scheme, fitter.options)
+            except InputError as exc:
+                made[v.scheme] = exc
     return [fitter if v.scheme is None or v.scheme is fitter.scheme or v.scheme == fitter.scheme
             else made[v.scheme] for v in views]
 
@@ -288,23 +292,25 @@ def _bad_reason(start: _Start) -> str | None:
     return ", ".join(codes) or None
 
 
-def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[str, str]]:
-    """Each view's own fit (None where its input is bad; checked if it is the only view) and the
-    views left out, with why."""
+def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[int, str]]:
+    """Each view's own fit (None where its input or scheme is bad; checked if it is the only
+    view) and the views left out (by index), with why."""
     starts: list[_Start | None] = []
-    left_out: dict[str, str] = {}
-    for fitter, view in zip(fitters, views, strict=True):
+    left_out: dict[int, str] = {}
+    for k, (fitter, view) in enumerate(zip(fitters, views, strict=True)):
         try:
+            if isinstance(fitter, InputError):
+                raise fitter
             posed = fitter._problem(view.landmarks, view.image_size, None, None)[1]
         except InputError as exc:
             starts.append(None)
-            left_out[str(view.name)] = f"bad input: {exc}"
+            left_out[k] = f"bad input: {exc}"
             continue
         start = _solve(fitter, posed, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:
-            left_out[str(view.name)] = reason
+            left_out[k] = reason
     return starts, left_out
 
 
@@ -349,15 +355,16 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     views = [_as_view(item, k) for k, item in enumerate(items)]
     if not views:
         raise InputError("items must hold at least one view", param="items")
-    fitters = _fitters_for(fitter, views)
+    made = _fitters_for(fitter, views)
     with fitter._one_blas_thread():  # small matrices: threads only cost
-        starts, left_out = _first_fits(fitters, views)
+        starts, left_out = _first_fits(made, views)
+        fitters = cast("list[Fitter]", made)  # a bad scheme's view has no start: its Fitter is not used
         names = tuple(str(v.name) for v in views)
-        for name, why in left_out.items():
-            warnings.warn(f"{name} left out of the shared shape: {why}", UserWarning, stacklevel=3)
-        good = {k: st for k, st in enumerate(starts) if st is not None and names[k] not in left_out}
+        for k, why in left_out.items():
+            warnings.warn(f"{names[k]} left out of the shared shape: {why}", UserWarning, stacklevel=3)
+        good = {k: st for k, st in enumerate(starts) if st is not None and k not in left_out}
         if not good:
-            raise InputError("no view could be fitted: " + "; ".join(f"{n}: {w}" for n, w in left_out.items()),
+            raise InputError("no view could be fitted: " + "; ".join(f"{names[k]}: {w}" for k, w in left_out.items()),
                              param="items")
         ks = fitter.model.n_shape_units
         cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
