@@ -134,7 +134,7 @@ def test_the_photo_page_loads_fast_without_errors_and_shows_the_mesh_in_the_face
 
 def test_the_units_the_landmarks_leave_undetermined_are_marked(photo_page, einstein):
     """ibug68 cannot tell "Eyebrows vertical position" (SU1) from the brow FAPs: its slider says so."""
-    assert "Eyebrows vertical position" in einstein[1].result.parameters.undetermined
+    assert "SU1" in einstein[1].result.parameters.undetermined  # Eyebrows vertical position
     label = photo_page.page.locator("label[for=unit-s-SU1]")
     assert "not determined" in label.text_content() and "undetermined" in label.get_attribute("class")
     assert "not determined" not in photo_page.page.locator("label[for=unit-a-AUV11]").text_content()

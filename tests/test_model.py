@@ -568,7 +568,8 @@ def test_derived_names_and_used_vertices_are_computed_once_per_model(model, monk
     assert len(calls) == fresh.n_animation_units and ids == expected
     assert fresh.animation_unit_ids is ids and fresh.shape_unit_ids is fresh.shape_unit_ids
     assert fresh.animation_unit_index("AUV11") == ids.index("AUV11")
-    assert len(calls) == fresh.n_animation_units + fresh.n_shape_units  # the shape ids, once
+    assert len(calls) == fresh.n_animation_units  # the shape ids are SU0 … SU13, no regex
+    assert fresh.shape_unit_ids == tuple(f"SU{k}" for k in range(14)) and fresh.shape_unit_index("su13") == 13
     used = fresh.used_vertices
     assert used is fresh.used_vertices and used.size == 104 and not used.flags.writeable
     renamed = dataclasses.replace(model, animation_unit_names=("FAP 3 open jaw",) + model.animation_unit_names[1:])

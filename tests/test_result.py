@@ -109,6 +109,10 @@ def test_parameters_by_short_id_recover_the_truth(model, exact):
     assert p["FAP3"] == p["FAP 3"] == p[name] == exact.parameters.a[fap]
     assert p["FAP3"] == pytest.approx(0.0, abs=1e-3)  # not in the true expression
     assert "AUV11" in p and "head height" in p and "AUV999" not in p
+    # a shape unit by its short id (as the tables' columns name it) and by its name: the same entry
+    assert p.shape_ids == model.shape_unit_ids == tuple(f"SU{k}" for k in range(14))
+    assert p["SU0"] == p["su 0"] == p[model.shape_unit_names[0]] == exact.parameters.s[0]
+    assert p["SU13"] == exact.parameters.s[13] and "SU14" not in p
 
 
 def test_unknown_parameter_names_the_key(exact):
@@ -116,8 +120,10 @@ def test_unknown_parameter_names_the_key(exact):
         exact.parameters["AUV999"]
     with pytest.raises(KeyError, match="parameter keys"):
         exact.parameters[3]
-    with pytest.raises(KeyError, match="NoSuchUnit"):
+    with pytest.raises(KeyError, match="NoSuchUnit") as info:
         exact.parameters["NoSuchUnit"]
+    assert str(info.value) == ("\"unknown parameter 'NoSuchUnit': a short id (SU0 … SU13 for the shape units, "
+                               "AUV0, AUV11, AUV2, … for the animation units) or a unit's name\"")
 
 
 # --- head pose -------------------------------------------------------------------------------
@@ -314,6 +320,14 @@ def test_from_dict_keeps_a_missing_pose_and_its_warning(model, fits):
     back = FitResult.from_dict(d, model)
     assert back.to_dict() == d and back.pose is None and back.warnings == deep.warnings
     assert "no_head_pose" in _codes(back)
+
+
+def test_from_dict_of_a_null_unit_warns_non_finite_as_a_fit_does(model, fits):
+    d = fits["projective"].to_dict()
+    assert "non_finite" not in _codes(fits["projective"])
+    back = FitResult.from_dict({**d, "shape": {**d["shape"], model.shape_unit_names[2]: None}}, model)
+    assert not back.finite and _codes(back).count("non_finite") == 1
+    assert np.isnan(back.parameters["SU2"])
 
 
 def test_from_dict_bad_input(model, fits):

@@ -54,7 +54,8 @@ def test_standard_errors_api_json_and_columns(model):
     assert back.parameters.undetermined == p.undetermined and back.to_dict() == d
     cols = result_columns(r, model)
     assert [c for c in cols if c.endswith("_se")] == se_columns(model) and len(se_columns(model)) == 79
-    assert cols["AUV11_se"] == pytest.approx(se["AUV11"]) and cols["SU0_se"] == pytest.approx(se["Head height"])
+    assert cols["AUV11_se"] == pytest.approx(se["AUV11"]) and cols["SU0_se"] == pytest.approx(se["SU0"])
+    assert set(p.undetermined) <= set(se) and list(se)[:2] == ["SU0", "SU1"]  # one convention: short ids
 
 
 def test_standard_errors_json_bad_and_old(model):
@@ -69,6 +70,10 @@ def test_standard_errors_json_bad_and_old(model):
     p = FitResult.from_dict(old, model).parameters
     assert p.se is None and p.standard_errors == {} and p.undetermined == ()
     assert FitResult.from_dict(old, model).to_dict()["standard_errors"] is None
+    named = dict(d, undetermined=["Eyebrows vertical position", "AUV9"])  # written before shape units had ids
+    assert FitResult.from_dict(named, model).parameters.undetermined == ("SU1", "AUV9")
+    with pytest.raises(InputError, match="unknown unit 'nose' in undetermined"):
+        FitResult.from_dict(dict(d, undetermined=["nose"]), model)
 
 
 def test_batch_rows_carry_se_columns(model):

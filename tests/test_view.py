@@ -94,8 +94,8 @@ def test_result_page_reproduces_the_fit(tmp_path, shared_dir, model, einstein):
     np.testing.assert_allclose(frame["R"], np.asarray(r.pose.camera.R).ravel(), atol=1e-6)
     assert frame["pose_deg"] == pytest.approx([r.pose.to_dict()[k] for k in ("yaw", "pitch", "roll")], abs=1e-3)
     assert data["image"] is None and data["image_size"] == list(EINSTEIN_SIZE)
-    assert "Eyebrows vertical position" in r.parameters.undetermined       # ibug68: the brow FAPs' span
-    assert frame["undetermined"] == [u.replace("Eyebrows vertical position", "SU1") for u in r.parameters.undetermined]
+    assert "SU1" in r.parameters.undetermined  # ibug68: Eyebrows vertical position, the brow FAPs' span
+    assert frame["undetermined"] == list(r.parameters.undetermined)
     # self-contained: nothing is fetched from anywhere
     assert not re.search(r"<(script|link|img|iframe)[^>]*\s(src|href)=", html)
     assert "http://" not in html and "https://" not in html

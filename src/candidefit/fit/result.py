@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -45,9 +45,9 @@ MORPH_GLB = "morph.glb"
 class FitParameters:
     """The fitted ``s`` (shape) and ``a`` (animation) of ``v̂ = v̄ + S·s + A·a`` (Eq. 1).
 
-    Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["FAP 3"]``, case and
-    white space ignored). ``estimated_*`` and ``non_estimable_*`` are unit indices (estimated; no
-    feature-point vertex depends on them), ``*_subsets`` the subsets ``U_k`` used,
+    Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["FAP 3"]``,
+    ``parameters["SU0"]``, case and white space ignored). ``estimated_*`` and ``non_estimable_*``
+    are unit indices (estimated; no feature-point vertex depends on them), ``*_subsets`` the subsets ``U_k`` used,
     ``model_fingerprint`` the fitted model's (None when not known); ``se`` the standard error of
     every unit ``[s, a]`` (NaN: not estimated; None: not known; :mod:`candidefit.fit.uncertainty`),
     ``undetermined`` the short ids of the units whose standard error exceeds their typical range.
@@ -93,9 +93,9 @@ class FitParameters:
                 return float(values[lookup_unit(key, names, ids, what)])
             except InputError:
                 pass
-        raise KeyError(f"unknown parameter {key!r}: neither an animation unit (ids "
-                       f"{', '.join(self.animation_ids[:4])}, ...) nor a shape unit "
-                       f"({', '.join(self.shape_ids[:2])}, ...)")
+        raise KeyError(f"unknown parameter {key!r}: a short id ({self.shape_ids[0]} … {self.shape_ids[-1]} for "
+                       f"the shape units, {', '.join(self.animation_ids[:3])}, … for the animation units) or "
+                       "a unit's name")
 
     def __contains__(self, key: object) -> bool:
         try:
@@ -409,7 +409,19 @@ def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
         non_estimable_animation=tuple(idx_a(n) for n in est["non_estimable_animation"]),
         shape_subsets=tuple(tuple(idx_s(n) for n in U) for U in sub["shape"]),
         animation_subsets=tuple(tuple(idx_a(n) for n in U) for U in sub["animation"]),
-        se=se, undetermined=tuple(str(u) for u in d.get("undetermined", ())))
+        se=se, undetermined=tuple(_unit_id(str(u), model) for u in d.get("undetermined", ())))
+
+
+def _unit_id(unit: str, model: CandideModel) -> str:
+    """The short id of a unit given by short id or name (a file of before shape units had
+    short ids names them)."""
+    for ids, index in ((model.animation_unit_ids, model.animation_unit_index),
+                       (model.shape_unit_ids, model.shape_unit_index)):
+        try:
+            return ids[index(unit)]
+        except InputError:
+            pass
+    raise InputError(f"unknown unit {unit!r} in undetermined", param="d")
 
 
 def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:
@@ -430,8 +442,13 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
         landmarks=landmarks, projected_landmarks=_floats(d["projected_landmarks"], (n, 2), "projected_landmarks"),
         landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
     size, focal, options, pose = d.get("image_size"), d.get("focal_length"), d.get("options"), d["pose"]
-    return cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
-               pose=None if pose is None else FitPose.from_dict(pose), warnings=_warnings(d["warnings"]),
-               image_size=None if size is None else (int(size[0]), int(size[1])),
-               focal_length=None if focal is None else float(focal),
-               options=None if options is None else FitOptions.from_dict(options))
+    result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
+                 pose=None if pose is None else FitPose.from_dict(pose), warnings=_warnings(d["warnings"]),
+                 image_size=None if size is None else (int(size[0]), int(size[1])),
+                 focal_length=None if focal is None else float(focal),
+                 options=None if options is None else FitOptions.from_dict(options))
+    if result.finite or any(w.code == "non_finite" for w in result.warnings):
+        return result
+    return replace(result, warnings=(*result.warnings, FitWarning(
+        "non_finite", "the result's camera, parameters or projected points contain NaN or infinite values "
+        "(null in the file); the result is not usable")))

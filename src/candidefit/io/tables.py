@@ -49,9 +49,8 @@ def long_columns(model: CandideModel) -> list[str]:
 
 
 def shape_unit_short_ids(model: CandideModel) -> tuple[str, ...]:
-    """Short ids of the shape units, ``SU0`` … ``SU13`` in file order (they carry no number of their
-    own)."""
-    return tuple(f"SU{k}" for k in range(model.n_shape_units))
+    """Short ids of the shape units, ``SU0`` … ``SU13`` (the model's ``shape_unit_ids``)."""
+    return model.shape_unit_ids
 
 
 def short_column_names(model: CandideModel) -> dict[str, str]:

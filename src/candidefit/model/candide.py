@@ -42,7 +42,7 @@ def fingerprint_of(arrays: Sequence[np.ndarray], texts: Sequence[tuple[str | Non
 
 
 def _unit_id(name: str) -> str:
-    """Short identifier of a unit: ``AUV0``, ``FAP3``; the whole name for shape units."""
+    """Short identifier of an animation unit: ``AUV0``, ``FAP3`` (else its whole name)."""
     m = re.match(r"^(AUV)\s*(\d+)\b", name) or re.match(r"^(FAP)\s*(\d+)\b", name)
     return f"{m.group(1)}{m.group(2)}" if m else name
 
@@ -148,15 +148,16 @@ class CandideModel:
 
     @cached_property
     def shape_unit_ids(self) -> tuple[str, ...]:
-        """Short ids of the shape units (their names: :func:`_unit_id`; computed once per model)."""
-        return tuple(_unit_id(n) for n in self.shape_unit_names)
+        """Short ids of the shape units, ``SU0`` … ``SU13`` in file order (they carry no number of
+        their own; computed once per model)."""
+        return tuple(f"SU{k}" for k in range(len(self.shape_unit_names)))
 
     def animation_unit_index(self, name: str) -> int:
         """Index of an animation unit given its name or short id (``AUV11``, ``FAP 3``)."""
         return lookup_unit(name, self.animation_unit_names, self.animation_unit_ids, "animation unit", self.path)
 
     def shape_unit_index(self, name: str) -> int:
-        """Index of a shape unit given its name (case and white space ignored)."""
+        """Index of a shape unit given its short id (``SU0``) or name (case and white space ignored)."""
         return lookup_unit(name, self.shape_unit_names, self.shape_unit_ids, "shape unit", self.path)
 
     # --- deformation -----------------------------------------------------------------------

@@ -162,7 +162,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
                       pose_deg=None if pose is None else _euler(pose.R),
                       e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
                       time_s=None, label=f"face {face % len(faces)}",
-                      undetermined=_slider_ids(result.parameters.undetermined, model))
+                      undetermined=result.parameters.undetermined)
     size = doc.get("image_size", d.get("image_size"))
     image_size = None if size is None else (int(size[0]), int(size[1]))
     notes = [] if result.finite else [_not_finite_note(result)]
@@ -172,12 +172,6 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         if background is None:
             notes.append(f"the photo {doc['image']} was not found")
     return _with_background(Scene(shown_path(path.name), "photo", (frame,), image_size), background, notes, strict)
-
-
-def _slider_ids(units: tuple[str, ...], model: CandideModel) -> tuple[str, ...]:
-    """The page's ids of result unit ids: a shape unit by its name becomes ``SU{k}``."""
-    shape = {name: f"SU{k}" for k, name in enumerate(model.shape_unit_names)}
-    return tuple(shape.get(u, u) for u in units)
 
 
 def _not_finite_note(result: Any) -> str:
