@@ -229,9 +229,6 @@ def test_bad_input(model, face):
     scheme = get_scheme("ibug68", model)
     f = _landmarks(scheme, cam, v)
     bad = f.copy()
-    bad[36, 0] = np.nan
-    with pytest.raises(InputError, match="finite"):
-        fit_landmarks(bad, scheme, model)
     bad[36, 0] = np.inf
     with pytest.raises(InputError, match="finite"):
         fit_landmarks(bad, scheme, model)
@@ -248,6 +245,33 @@ def test_bad_input(model, face):
     with pytest.raises(InputError, match="the pinhole camera needs image_size") as exc:
         fit_landmarks(f, scheme, model, camera="pinhole")
     assert exc.value.param == "image_size"
+
+
+def test_nan_points_are_missing_and_left_out_of_the_fit(model, face):
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v)
+    g = f.copy()
+    g[36, 0] = g[48] = np.nan  # two paired points missing (one coordinate is enough)
+    given = ~np.isnan(g).any(axis=1)
+    r = fit_landmarks(g, scheme, model, image_size=(640, 480))
+    alone = fit_landmarks(g, scheme.restricted(given), model, image_size=(640, 480))
+    assert r.mesh.landmark_indices.tolist() == [i for i in scheme.point_indices.tolist() if i not in (36, 48)]
+    assert np.array_equal(r.parameters.s, alone.parameters.s) and np.array_equal(r.parameters.a, alone.parameters.a)
+    full = fit_landmarks(f, scheme, model, image_size=(640, 480))  # measured: RMSE 0.990 vs 0.971 px, |Δa| 0.012
+    assert r.diagnostics.reprojection_rmse_px < 1.05 * full.diagnostics.reprojection_rmse_px
+    assert np.abs(r.parameters.a - full.parameters.a).max() < 0.05 and not r.warnings
+    fitter = Fitter(model, scheme)
+    many = fitter.fit_many([f, g, (g, (640, 480))])
+    assert many[0].mesh.landmark_indices.size == 50 and many[1].mesh.landmark_indices.size == 48
+    assert np.array_equal(many[2].parameters.a, r.parameters.a)
+    few = np.full_like(f, np.nan)
+    few[scheme.point_indices[:5]] = f[scheme.point_indices[:5]]
+    with pytest.raises(InputError) as exc:
+        fit_landmarks(few, scheme, model)
+    assert exc.value.param == "landmarks" and str(exc.value) == (
+        "only 5 of the scheme's 50 points with model vertices are given (the others NaN: missing); the projective "
+        "camera needs at least 6")
 
 
 def test_too_few_and_degenerate_points(model, face):

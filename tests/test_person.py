@@ -200,18 +200,21 @@ def test_identity_transfer_without_whole_shots_is_empty():
 def test_views_are_told_apart_by_index_and_a_bad_scheme_leaves_its_view_out(fitter, generator):
     _, views = synthetic_person(generator, 1, n=2)
     (lm, size), (lm1, size1) = views
+    gap = lm1.copy()
+    gap[36] = np.nan  # a missing point: the view is fitted without it
     items = [PersonView(lm, size, name="img"), PersonView(np.full((68, 2), np.nan), size, name="img"),
-             PersonView(lm1, size1, scheme="bogus", name="other")]
+             PersonView(lm1, size1, scheme="bogus", name="other"), PersonView(gap, size1, name="gap")]
     with pytest.warns(UserWarning) as record:
         joint = fitter.fit_person(items)
-    assert set(joint.left_out) == {1, 2} and joint.used == ("img",)
-    assert joint.left_out[1].startswith("bad input: landmark coordinates must be finite")
+    assert set(joint.left_out) == {1, 2} and joint.used == ("img", "gap")
+    assert joint.left_out[1].startswith("bad input: only 0 of the scheme's 50 points with model vertices are given")
     assert joint.left_out[2].startswith("bad input: scheme must be one of")
     assert [str(w.message).split(":")[0] for w in record] == ["img left out of the shared shape"] + [
         "other left out of the shared shape"]
-    assert joint.results[0] is not None and joint.results[1] is None and joint.results[2] is None
-    alone = fitter.fit_person([items[0]])
-    assert np.array_equal(joint.shape, alone.shape)  # view 0 alone made the shape
+    assert joint.results[1] is None and joint.results[2] is None
+    assert joint.results[3].mesh.landmark_indices.size == 49 and 36 not in joint.results[3].mesh.landmark_indices
+    clean = fitter.fit_person([items[0], items[3]])
+    assert np.array_equal(joint.shape, clean.shape)  # the bad views did not touch the shape
 
 
 # candidefit fit IMAGE... --same-person

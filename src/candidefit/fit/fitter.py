@@ -33,11 +33,7 @@ if TYPE_CHECKING:
     from candidefit.fit.person import PersonFit
     from candidefit.util.workers import WorkerPool
 
-__all__ = [
-    "Fitter",
-    "Fitters",
-    "effective_lambda",
-]
+__all__ = ["Fitter", "Fitters", "effective_lambda"]
 
 #: The feature points' RMS radius must be at least this many pixels, and at least
 #: ``MIN_RELATIVE_SPREAD`` of their largest coordinate magnitude (measured: below, the
@@ -71,7 +67,7 @@ def _real_array(value, name: str) -> np.ndarray:
 def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     """The landmarks as an (M, 2) float array; InputError (``param='landmarks'``) for a wrong
     type, shape or count, infinite values, or coordinates beyond ±COORDINATE_MAX_PX. NaN
-    marks a missing point (allowed where the scheme has no model vertex)."""
+    marks a missing point (:meth:`Fitter._for_points` leaves its pair out)."""
     f_all = _real_array(landmarks, "landmarks")
     if f_all.ndim != 2 or f_all.shape[1] != 2:
         raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}", param="landmarks")
@@ -263,10 +259,11 @@ class Fitter:
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
         self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
+        self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters, by the points given
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state["_pool"] = None  # the workers are this process's
+        state["_pool"], state["_restricted"] = None, {}  # the workers are this process's
         return state
 
     def _one_blas_thread(self):
@@ -294,10 +291,33 @@ class Fitter:
         :func:`candidefit.fit.fitting.fit_landmarks`.
         """
         t_start = time.perf_counter()
-        prep, posed = self._problem(landmarks, image_size, initial, fixed_shape)
+        fitter = self._for_points(landmarks)
+        prep, posed = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
-            outcome = self._solve(posed, t_start)
+            outcome = fitter._solve(posed, t_start)
         return prep.result(posed.problem.f, outcome.image_size, outcome)
+
+    def _for_points(self, landmarks) -> Fitter:
+        """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
+        scheme restricted to the given ones (:meth:`LandmarkScheme.restricted`, made once per set);
+        InputError when too few remain for the camera."""
+        try:
+            a = landmarks if isinstance(landmarks, np.ndarray) else np.asarray(landmarks)
+        except (TypeError, ValueError):  # not an array: _check_landmarks says so
+            return self
+        ok = a.dtype.kind == "f" and a.shape == (self.scheme.n_points, 2)
+        given = np.asarray(~np.isnan(a).any(axis=1)) if ok else None
+        if given is None or given[self.scheme.point_indices].all():
+            return self
+        if (fitter := self._restricted.get(key := given.tobytes())) is None:
+            scheme, need = self.scheme.restricted(given), camera_class(self.kind).min_points
+            if scheme.point_indices.size < need:
+                raise InputError(f"only {scheme.point_indices.size} of the scheme's {self.scheme.point_indices.size} "
+                                 f"points with model vertices are given (the others NaN: missing); the {self.kind} "
+                                 f"camera needs at least {need}", param="landmarks")
+            self._restricted = self._restricted if len(self._restricted) < SETUP_CACHE_SIZE else {}
+            fitter = self._restricted[key] = Fitter(self.model, scheme, self.options, experiment=self.experiment)
+        return fitter
 
     def start_workers(self, jobs: int) -> WorkerPool:
         """Start ``jobs`` worker processes held for :meth:`fit_many` until :meth:`close` (a context
@@ -367,7 +387,6 @@ class Fitter:
         of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
         from contextlib import closing
 
-        prep = self._prepared_for(False)
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
@@ -377,6 +396,7 @@ class Fitter:
                         bad[i] = outcome
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
+                    prep = self._for_points(items[i][0])._prepared_for(False)
                     f = _real_array(items[i][0], "landmarks")[prep.point_indices]
                     results[i] = prep.result(f, outcome.image_size, outcome)
         if bad:
@@ -737,6 +757,7 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
     landmarks, image_size = item
     t_start = time.perf_counter()
     try:
+        fitter = fitter._for_points(landmarks)
         _, posed = fitter._problem(landmarks, image_size, None, None)
         return fitter._solve(posed, t_start)
     except InputError as exc:

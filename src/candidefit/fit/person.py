@@ -294,13 +294,15 @@ def _bad_reason(start: _Start) -> str | None:
 
 def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | None], dict[int, str]]:
     """Each view's own fit (None where its input or scheme is bad; checked if it is the only
-    view) and the views left out (by index), with why."""
+    view; its Fitter in ``fitters`` that of the points given) and the views left out (by
+    index), with why."""
     starts: list[_Start | None] = []
     left_out: dict[int, str] = {}
     for k, (fitter, view) in enumerate(zip(fitters, views, strict=True)):
         try:
             if isinstance(fitter, InputError):
                 raise fitter
+            fitter = fitters[k] = fitter._for_points(view.landmarks)
             posed = fitter._problem(view.landmarks, view.image_size, None, None)[1]
         except InputError as exc:
             starts.append(None)
