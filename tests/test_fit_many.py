@@ -11,6 +11,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -65,8 +66,8 @@ def test_held_workers_give_the_results_of_fit_and_are_reused(model, faces):
             assert _children() == set(pool.pids)  # no other process was started
             cpu1 = pool.each(worker_cpu_seconds)
             assert len(cpu1) == jobs and all(b > a for a, b in zip(cpu0, cpu1, strict=True))
-            # another number of jobs: this process (1) or workers for this call (3), the held ones kept
-            other = 3 if jobs == 1 else 1
+            # another number of jobs: this process (1) or workers for this call (2), the held ones kept
+            other = 2 if jobs == 1 else 1
             assert [_json(r) for r in fitter.fit_many(batch[:9], jobs=other)] == singles[:9]
             assert _children() == set(pool.pids) and pool.running
             assert fitter.fit_many([], jobs=None) == []
@@ -83,8 +84,10 @@ def test_a_bad_face_is_its_error_and_the_workers_stay(model, faces):
         bad = [(f, IMAGE_SIZE) for f in lms] * 3
         bad[20] = (lms[0][:10], None)
         bad[31] = (lms[0][:11], None)
-        with pytest.raises(InputError, match="10 landmarks given"):  # the first in input order
+        with pytest.raises(InputError) as exc:  # the first in input order, by its index
             fitter.fit_many(bad)
+        assert str(exc.value) == ("input 20: 10 landmarks given, but the scheme 'ibug68' has 68 points (and 1 more "
+                                  "bad input(s))") and exc.value.param == "landmarks"
         assert pool.running and _children() == set(pool.pids)
         assert len(fitter.fit_many(bad[:20])) == 20
         with pytest.raises(InputError, match="jobs must be"):
@@ -172,6 +175,23 @@ def test_ctrl_c_during_fit_many_terminates_the_held_workers(model, faces):
     _wait_for_no_children()
     r = fitter.fit_many(lms[:2])  # usable again (this process)
     assert len(r) == 2 and all(np.isfinite(x.diagnostics.mse_px2) for x in r)
+
+
+def test_jobs_above_the_usable_cpus_are_capped_with_one_warning(model, faces, monkeypatch):
+    import candidefit.util.workers as workers
+
+    scheme, lms = faces
+    fitter = Fitter(model, scheme)
+    monkeypatch.setattr(workers, "usable_cpus", lambda: 1)
+    monkeypatch.setattr(workers, "WorkerPool", None)  # one CPU: no worker is started
+    with pytest.warns(UserWarning) as record:
+        got = fitter.fit_many(lms[:3], jobs=24)
+    assert [str(w.message) for w in record] == ["jobs 24 is more than the 1 usable CPUs; using 1"]
+    assert record[0].filename == __file__  # the caller's line
+    assert [_json(r) for r in got] == [_json(fitter.fit(f)) for f in lms[:3]] and _children() == set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(fitter.fit_many(lms[:2], jobs=1)) == 2  # within the CPUs: no warning
 
 
 @pytest.mark.parametrize("bad", [0, -2, 1.5, 2.0, True, "2", None])

@@ -10,6 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
+from contextlib import closing
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
@@ -322,11 +323,12 @@ class Fitter:
     def start_workers(self, jobs: int) -> WorkerPool:
         """Start ``jobs`` worker processes held for :meth:`fit_many` until :meth:`close` (a context
         manager: ``with fitter.start_workers(2): ...``); each is warmed up with one fit of the mean
-        face. InputError for a bad ``jobs``, CandidefitError when a worker dies or does not start.
+        face. InputError for a bad ``jobs``, CandidefitError when a worker dies or does not start;
+        ``jobs`` above the usable CPUs is capped to them with a UserWarning.
         """
-        from candidefit.util.workers import WorkerPool, check_jobs
+        from candidefit.util.workers import WorkerPool, capped_jobs
 
-        jobs = check_jobs(jobs)
+        jobs = capped_jobs(jobs)
         self.close()
         _warm_up(self)
         self._pool = WorkerPool(jobs, state=self, warm_up=_warm_up, what="a fit_many")
@@ -360,15 +362,14 @@ class Fitter:
         """Fit many faces (landmark arrays, or ``(landmarks, image_size)`` tuples) in the held workers
         (:meth:`start_workers`), else ``jobs`` started for this call (1 or None: this process).
 
-        Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs``; raises the first bad input's
-        InputError, or CandidefitError when a worker died (the held workers are then closed).
+        Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs`` (capped to the usable
+        CPUs with a UserWarning); raises the first bad input's InputError (``input K: ...``, K its
+        0-based index), or CandidefitError when a worker died (the held workers are then closed).
         """
-        from candidefit.util.workers import WorkerPool, check_jobs, chunk_size_for
+        from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
 
-        if jobs is not None:
-            jobs = check_jobs(jobs)
-        if self._pool is not None and not self._pool.running:  # closed by its context or an error
-            self._pool = None
+        jobs = None if jobs is None else capped_jobs(jobs)
+        self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
         n_jobs = pool.jobs if pool is not None else jobs or 1
         items = [_batch_item(item) for item in batch]
@@ -385,8 +386,6 @@ class Fitter:
     def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
         """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [packed])``
         of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
-        from contextlib import closing
-
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
@@ -400,7 +399,8 @@ class Fitter:
                     f = _real_array(items[i][0], "landmarks")[prep.point_indices]
                     results[i] = prep.result(f, outcome.image_size, outcome)
         if bad:
-            raise bad[min(bad)]
+            k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
+            raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
         return results
 
     # the skeleton ---------------------------------------------------------------------------

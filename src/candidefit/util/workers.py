@@ -15,7 +15,8 @@ from typing import Any
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkerPool", "check_jobs", "map_in_workers", "run_in_workers", "usable_cpus", "chunk_size_for"]
+__all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "run_in_workers", "usable_cpus",
+           "chunk_size_for"]
 
 
 def usable_cpus() -> int:
@@ -91,6 +92,17 @@ def check_jobs(jobs: Any) -> int:
     if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) or jobs < 1:
         raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
     return int(jobs)
+
+
+def capped_jobs(jobs: Any) -> int:
+    """:func:`check_jobs`'s ``jobs``, at most the :func:`usable_cpus` (one UserWarning when capped:
+    more workers than CPUs only add start-up and switching)."""
+    jobs, n = check_jobs(jobs), usable_cpus()
+    if jobs > n:
+        import warnings
+
+        warnings.warn(f"jobs {jobs} is more than the {n} usable CPUs; using {n}", UserWarning, stacklevel=3)
+    return min(jobs, n)
 
 
 def chunk_size_for(n_tasks: int, jobs: int, per_worker: int = 8, largest: int = 256) -> int:
