@@ -10,6 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
+from contextlib import closing
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
@@ -33,11 +34,7 @@ if TYPE_CHECKING:
     from candidefit.fit.person import PersonFit
     from candidefit.util.workers import WorkerPool
 
-__all__ = [
-    "Fitter",
-    "Fitters",
-    "effective_lambda",
-]
+__all__ = ["Fitter", "Fitters", "effective_lambda"]
 
 #: The feature points' RMS radius must be at least this many pixels, and at least
 #: ``MIN_RELATIVE_SPREAD`` of their largest coordinate magnitude (measured: below, the
@@ -71,7 +68,7 @@ def _real_array(value, name: str) -> np.ndarray:
 def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     """The landmarks as an (M, 2) float array; InputError (``param='landmarks'``) for a wrong
     type, shape or count, infinite values, or coordinates beyond ±COORDINATE_MAX_PX. NaN
-    marks a missing point (allowed where the scheme has no model vertex)."""
+    marks a missing point (:meth:`Fitter._for_points` leaves its pair out)."""
     f_all = _real_array(landmarks, "landmarks")
     if f_all.ndim != 2 or f_all.shape[1] != 2:
         raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}", param="landmarks")
@@ -263,10 +260,11 @@ class Fitter:
                                                            hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
         self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
+        self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters, by the points given
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        state["_pool"] = None  # the workers are this process's
+        state["_pool"], state["_restricted"] = None, {}  # the workers are this process's
         return state
 
     def _one_blas_thread(self):
@@ -294,19 +292,43 @@ class Fitter:
         :func:`candidefit.fit.fitting.fit_landmarks`.
         """
         t_start = time.perf_counter()
-        prep, posed = self._problem(landmarks, image_size, initial, fixed_shape)
+        fitter = self._for_points(landmarks)
+        prep, posed = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
-            outcome = self._solve(posed, t_start)
+            outcome = fitter._solve(posed, t_start)
         return prep.result(posed.problem.f, outcome.image_size, outcome)
+
+    def _for_points(self, landmarks) -> Fitter:
+        """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
+        scheme restricted to the given ones (:meth:`LandmarkScheme.restricted`, made once per set);
+        InputError when too few remain for the camera."""
+        try:
+            a = landmarks if isinstance(landmarks, np.ndarray) else np.asarray(landmarks)
+        except (TypeError, ValueError):  # not an array: _check_landmarks says so
+            return self
+        ok = a.dtype.kind == "f" and a.shape == (self.scheme.n_points, 2)
+        given = np.asarray(~np.isnan(a).any(axis=1)) if ok else None
+        if given is None or given[self.scheme.point_indices].all():
+            return self
+        if (fitter := self._restricted.get(key := given.tobytes())) is None:
+            scheme, need = self.scheme.restricted(given), camera_class(self.kind).min_points
+            if scheme.point_indices.size < need:
+                raise InputError(f"only {scheme.point_indices.size} of the scheme's {self.scheme.point_indices.size} "
+                                 f"points with model vertices are given (the others NaN: missing); the {self.kind} "
+                                 f"camera needs at least {need}", param="landmarks")
+            self._restricted = self._restricted if len(self._restricted) < SETUP_CACHE_SIZE else {}
+            fitter = self._restricted[key] = Fitter(self.model, scheme, self.options, experiment=self.experiment)
+        return fitter
 
     def start_workers(self, jobs: int) -> WorkerPool:
         """Start ``jobs`` worker processes held for :meth:`fit_many` until :meth:`close` (a context
         manager: ``with fitter.start_workers(2): ...``); each is warmed up with one fit of the mean
-        face. InputError for a bad ``jobs``, CandidefitError when a worker dies or does not start.
+        face. InputError for a bad ``jobs``, CandidefitError when a worker dies or does not start;
+        ``jobs`` above the usable CPUs is capped to them with a UserWarning.
         """
-        from candidefit.util.workers import WorkerPool, check_jobs
+        from candidefit.util.workers import WorkerPool, capped_jobs
 
-        jobs = check_jobs(jobs)
+        jobs = capped_jobs(jobs)
         self.close()
         _warm_up(self)
         self._pool = WorkerPool(jobs, state=self, warm_up=_warm_up, what="a fit_many")
@@ -340,15 +362,14 @@ class Fitter:
         """Fit many faces (landmark arrays, or ``(landmarks, image_size)`` tuples) in the held workers
         (:meth:`start_workers`), else ``jobs`` started for this call (1 or None: this process).
 
-        Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs``; raises the first bad input's
-        InputError, or CandidefitError when a worker died (the held workers are then closed).
+        Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs`` (capped to the usable
+        CPUs with a UserWarning); raises the first bad input's InputError (``input K: ...``, K its
+        0-based index), or CandidefitError when a worker died (the held workers are then closed).
         """
-        from candidefit.util.workers import WorkerPool, check_jobs, chunk_size_for
+        from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
 
-        if jobs is not None:
-            jobs = check_jobs(jobs)
-        if self._pool is not None and not self._pool.running:  # closed by its context or an error
-            self._pool = None
+        jobs = None if jobs is None else capped_jobs(jobs)
+        self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
         n_jobs = pool.jobs if pool is not None else jobs or 1
         items = [_batch_item(item) for item in batch]
@@ -365,9 +386,6 @@ class Fitter:
     def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
         """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [packed])``
         of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
-        from contextlib import closing
-
-        prep = self._prepared_for(False)
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
@@ -377,10 +395,12 @@ class Fitter:
                         bad[i] = outcome
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
+                    prep = self._for_points(items[i][0])._prepared_for(False)
                     f = _real_array(items[i][0], "landmarks")[prep.point_indices]
                     results[i] = prep.result(f, outcome.image_size, outcome)
         if bad:
-            raise bad[min(bad)]
+            k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
+            raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
         return results
 
     # the skeleton ---------------------------------------------------------------------------
@@ -737,6 +757,7 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
     landmarks, image_size = item
     t_start = time.perf_counter()
     try:
+        fitter = fitter._for_points(landmarks)
         _, posed = fitter._problem(landmarks, image_size, None, None)
         return fitter._solve(posed, t_start)
     except InputError as exc:
