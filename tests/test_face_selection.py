@@ -39,6 +39,15 @@ def test_min_score_drops_weak_detections_also_for_all_faces():
     assert exc.value.param == "min_score"
 
 
+def test_a_detection_without_a_score_counts_as_min_score():
+    """MediaPipe's mesh where its full-range detector sees no face scores NaN: kept, ranked as min_score."""
+    unscored, weak, strong = _det(0, 300, float("nan")), _det(400, 100, 0.02), _det(600, 80, 1.5)
+    assert select_faces([unscored, weak]) == [unscored]
+    assert select_faces([unscored, strong]) == [strong]  # 0.05 is more than SCORE_MARGIN below 1.5
+    assert select_faces([unscored, _det(600, 80, 0.9)]) == [unscored]  # within the margin: the larger box
+    assert select_faces([unscored], min_score=0.8) == [unscored]
+
+
 def test_score_overrules_size_only_for_much_weaker_evidence():
     # the audit's emblem: a larger box scoring 0.12 beside a face scoring 1.53
     emblem, face = _det(0, 250, 0.12), _det(300, 120, 1.53)

@@ -177,6 +177,9 @@ def test_tracking_run_fits_every_frame(clip, tmp_path, model):
     units = [c for c in table_columns(model) if c.startswith("animation:")]
     assert len(units) == 65 and all(set(units) <= set(r) for r in res.rows)
     assert all(r["face_found"] for r in res.rows)
+    # confidence: the full-range detector's score on every tracked frame, not a constant threshold
+    scores = [r["confidence"] for r in res.rows]
+    assert all(0.5 < c <= 1.0 for c in scores) and len(set(scores)) >= 6, scores
     # this small (320x240) clip's cold first frame folds one triangle (measured); the warm-started rest none
     assert sum(r["e_flip"] for r in res.rows) <= 1 and all(r["e_flip"] == 0 for r in res.rows[1:])
     assert (tmp_path / "face_track.csv").is_file()

@@ -148,7 +148,8 @@ def test_confidence_is_a_zero_to_one_score(model, shared_dir):
     assert openface_confidence(_face(r, f10, score=2.5)) == pytest.approx(fit_only / (1 + math.exp(-2.5)))
     assert openface_confidence(_face(r, f10, score=-3.0)) < 0.05
     assert openface_confidence(_face(r, f10, score=float("nan"))) == fit_only  # tracked: no detector score
-    assert openface_confidence(_face(r, f10, "mediapipe478", score=0.5)) == fit_only  # MediaPipe: the fit's
+    # MediaPipe: the full-range detector's 0-1 score times the fit's quality
+    assert openface_confidence(_face(r, f10, "mediapipe478", score=0.9)) == pytest.approx(0.9 * fit_only)
     noise = np.random.default_rng(0).uniform(0, 1000, (68, 2))
     bad = fit_landmarks(noise, "ibug68", model, image_size=(1280, 1024))
     assert openface_confidence(_face(bad, noise, score=3.0)) == 0.0

@@ -157,17 +157,19 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
 
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
                  all_faces: bool = False, score_margin: float = SCORE_MARGIN) -> list[Detection]:
-    """The faces to fit: detections scoring below ``min_score`` are dropped; the pick is the largest
+    """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score, no score,
+    counts as ``min_score``); the pick is the largest
     box among those scoring at least ``best − score_margin`` (size decides between faces of similar
     evidence); ``all_faces``: every kept detection, the pick first, then largest first.
     """
     if not math.isfinite(min_score):
         raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
-    kept = sorted((d for d in detections if d.confidence >= min_score), key=lambda d: -d.area)
+    score = {id(d): d.confidence if math.isfinite(d.confidence) else min_score for d in detections}  # NaN: no score
+    kept = sorted((d for d in detections if score[id(d)] >= min_score), key=lambda d: -d.area)
     if not kept:
         return []
-    best = max(d.confidence for d in kept)
-    pick = next(d for d in kept if d.confidence >= best - score_margin)  # the largest such
+    best = max(score[id(d)] for d in kept)
+    pick = next(d for d in kept if score[id(d)] >= best - score_margin)  # the largest such
     return [pick] + [d for d in kept if d is not pick] if all_faces else [pick]
 
 

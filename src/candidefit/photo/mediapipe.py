@@ -152,7 +152,8 @@ class MediaPipeDetector:
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Detect faces and their Face Mesh landmarks in an ``HxWx3`` uint8 BGR image (grey and BGRA
-        accepted; else InputError), largest box first; ``confidence`` the full-range detector's score.
+        accepted; else InputError), largest box first; ``confidence`` the score (0-1) of the full-range
+        detector's box covering the mesh, also while tracking; NaN where that detector sees no face.
         """
         t0 = time.perf_counter()
         rgb = _to_rgb(image)
@@ -161,25 +162,21 @@ class MediaPipeDetector:
         h, w = rgb.shape[:2]
         meshes = [self._points(m, w, h) for m in (self._run(self._mesh, rgb).multi_face_landmarks or [])]
         t1 = time.perf_counter()
-        scores = np.full(len(meshes), self.min_tracking_confidence if self.tracking else np.nan)
-        detection_time = 0.0
-        if not self.tracking or (self.crop_fallback and not meshes):
-            boxes, det_scores = self._full_range(rgb)
-            detection_time = time.perf_counter() - t1
-            mesh_boxes = np.array([landmarks_box(m[:468]) for m in meshes]).reshape(-1, 4)
-            iou = box_iou(mesh_boxes, boxes)
-            for k in range(len(meshes)):  # each mesh takes the score of the face it covers
-                if boxes.size and iou[k].max() > SAME_FACE_IOU:
-                    scores[k] = det_scores[int(np.argmax(iou[k]))]
-            for j in range(len(boxes)):  # faces the mesh missed: a crop each
-                if (self.crop_fallback and len(meshes) < self.max_faces
-                        and not (iou.size and iou[:, j].max() > SAME_FACE_IOU)):
-                    pts = self._mesh_crop(rgb, boxes[j])
-                    if pts is not None:
-                        meshes.append(pts)
-                        scores = np.append(scores, det_scores[j])
-        # a mesh the full-range detector did not see keeps the mesh's own threshold as its score
-        scores = np.where(np.isfinite(scores), scores, self.min_detection_confidence)
+        scores = np.full(len(meshes), np.nan)  # NaN: the full-range detector sees no face there
+        boxes, det_scores = self._full_range(rgb)  # on every frame, tracked or not: each mesh's score
+        detection_time = time.perf_counter() - t1
+        mesh_boxes = np.array([landmarks_box(m[:468]) for m in meshes]).reshape(-1, 4)
+        iou = box_iou(mesh_boxes, boxes)
+        for k in range(len(meshes)):  # each mesh takes the score of the face it covers
+            if boxes.size and iou[k].max() > SAME_FACE_IOU:
+                scores[k] = det_scores[int(np.argmax(iou[k]))]
+        crop = self.crop_fallback and (not self.tracking or not meshes)
+        for j in range(len(boxes)):  # faces the mesh missed: a crop each
+            if crop and len(meshes) < self.max_faces and not (iou.size and iou[:, j].max() > SAME_FACE_IOU):
+                pts = self._mesh_crop(rgb, boxes[j])
+                if pts is not None:
+                    meshes.append(pts)
+                    scores = np.append(scores, det_scores[j])
         dets = [Detection(box=tuple(landmarks_box(m[:468])), landmarks=m, scheme=self.scheme, confidence=float(s))
                 for m, s in zip(meshes, scores, strict=True)]
         dets.sort(key=lambda d: -d.area)

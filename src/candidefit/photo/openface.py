@@ -140,16 +140,16 @@ def openface_euler(R: np.ndarray) -> tuple[float, float, float]:
 
 def openface_confidence(face: FaceFit) -> float:
     """A 0-1 confidence: the fit's quality ``1 − rmse / (MAX_RMSE_RATIO · ρ)`` (0 at the limit of
-    ``large_reprojection_error``, ``ρ`` the landmarks' RMS radius) times, with dlib, the logistic
-    ``1 / (1 + e^−m)`` of the detector's margin ``m`` (MediaPipe gives no per-face score while it
-    tracks: its term is 1)."""
+    ``large_reprojection_error``, ``ρ`` the landmarks' RMS radius) times the detector's term: with
+    dlib the logistic ``1 / (1 + e^−m)`` of its margin ``m``, with MediaPipe the full-range
+    detector's score; 1 where there is no score (landmarks tracked in a box)."""
     r = face.result
     rho = rms_radius(r.mesh.landmarks)
     fit = 1.0 - r.diagnostics.reprojection_rmse_px / (MAX_RMSE_RATIO * rho) if rho > 0 else 0.0
     score = face.confidence
     det = 1.0
-    if face.scheme == "ibug68" and score is not None and math.isfinite(score):
-        det = 1.0 / (1.0 + math.exp(-float(score)))
+    if score is not None and math.isfinite(score):
+        det = 1.0 / (1.0 + math.exp(-float(score))) if face.scheme == "ibug68" else float(score)
     value = fit * det
     return float(min(1.0, max(0.0, value))) if math.isfinite(value) else 0.0
 
