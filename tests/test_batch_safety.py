@@ -469,6 +469,31 @@ def test_bad_only_input_is_refused_before_anything_starts(in_process, shared_dir
     assert not in_process and not (tmp_path / "deep").exists()
 
 
+@pytest.mark.parametrize("table", [False, True])
+def test_a_bad_scheme_is_refused_before_anything_starts(in_process, pts, shared_dir, tmp_path, capsys, monkeypatch,
+                                                        table):
+    """--scheme bogus, on a landmark file or on a MUCT table (which does not use it): one line
+    naming --scheme, exit 2, no cluster, no -o folder."""
+    import candidefit.batch.runner as runner
+
+    monkeypatch.setattr(runner, "_Cluster", None)
+    source = shared_dir / "muct" / "muct68.csv" if table else pts
+    out = tmp_path / "deep" / "out"
+    rc, err = _main(capsys, str(source), "-o", str(out), "--scheme", "bogus", *PTS_ARGS)
+    assert rc == 2 and _one_error_line(err).startswith("candidefit: error: --scheme must be one of ibug68, "), err
+    assert err.rstrip().endswith("got 'bogus'")
+    assert not in_process and not (tmp_path / "deep").exists()
+
+
+def test_max_pixels_failure_names_the_flag(in_process, shared_dir, tmp_path, capsys):
+    """A photo over --max-pixels: its failure line names --max-pixels (the row keeps max_pixels)."""
+    rc, err = _main(capsys, str(shared_dir / "images" / "einstein.jpg"), "-o", str(tmp_path / "o"),
+                    "--max-pixels", "1000", "--no-progress")
+    assert rc == 2 and _one_error_line(err) == (
+        f"candidefit: error: {shared_dir / 'images' / 'einstein.jpg'}: --max-pixels 1000 refuses this image of "
+        "817 x 1024 = 0.8 MP (downscale it, or raise the limit; 0 = no limit)"), err
+
+
 def test_a_run_refused_once_the_folder_was_made_leaves_nothing(in_process, pts, tmp_path, capsys, monkeypatch):
     """A cluster that cannot be started (after the checks): one line, exit 2, and neither the
     new -o (nor its new parents), nor a manifest or lock file left in an existing empty folder."""

@@ -32,6 +32,7 @@ from candidefit.cli.options import (
     ProgressOpt,
     SchemeOpt,
     check_image_size,
+    check_scheme,
     max_pixels_limit,
     shared_options,
 )
@@ -101,6 +102,7 @@ def batch(
     max_px = max_pixels_limit(max_pixels)
     check_image_size(image_size)
     m = load_model(model)
+    check_scheme(scheme, m)
     with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _restart_named():
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
@@ -116,7 +118,7 @@ def _report(s, json_out: bool) -> None:
     """The failures of a run (one line each, at most those the summary lists), then its summary
     (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
     for line in s.failed:
-        error_line(line)
+        error_line(line.replace(": max_pixels ", ": --max-pixels ", 1))  # the rows keep the library's words
     if s.failures > len(s.failed):
         error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
     if json_out:

@@ -20,7 +20,7 @@ from candidefit.errors import InputError
 
 __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
            "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size",
-           "given_flags", "ignored", "check_extras"]
+           "given_flags", "ignored", "check_extras", "check_scheme"]
 
 
 @dataclass(frozen=True)
@@ -166,6 +166,17 @@ ProgressOpt = typer.Option(True, "--progress/--no-progress", help="Progress bar 
 MaxFramesOpt = typer.Option(None, "--max-frames", min=1, help="Stop after N frames.")
 SeedOpt = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>= 0).")
 LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1].")  # = LAMBDA_C_DEFAULT
+
+
+def check_scheme(scheme: str, model) -> None:
+    """Refuse an unknown ``--scheme`` before any work, also when it is not used (detection, tables)."""
+    from candidefit.fit.schemes import get_scheme
+
+    try:
+        get_scheme(scheme, model)
+    except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
+        named = exc.named("--scheme")
+        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def max_pixels_limit(value: int | None) -> int:

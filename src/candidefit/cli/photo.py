@@ -44,6 +44,7 @@ from candidefit.cli.options import (
     SchemeOpt,
     check_extras,
     check_image_size,
+    check_scheme,
     max_pixels_limit,
     shared_options,
 )
@@ -171,7 +172,7 @@ def fit(
     detection.check()  # the same check, whatever the input
     options = fitting.options()
     m = load_model(model)
-    _check_scheme(scheme, m)
+    check_scheme(scheme, m)
     _warn_ignored(detection, landmarks, scheme, all_faces)
     out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
@@ -231,17 +232,6 @@ def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
-
-
-def _check_scheme(scheme: str, model) -> None:
-    """Refuse an unknown ``--scheme``, also when it is not used (detection)."""
-    from candidefit.fit.schemes import get_scheme
-
-    try:
-        get_scheme(scheme, model)
-    except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
-        named = exc.named("--scheme")
-        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
