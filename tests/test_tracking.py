@@ -590,3 +590,27 @@ def test_cli_track_detect_every(shared_dir, tmp_path):
             assert sum(int(row["detected"]) for row in csv.DictReader(fh)) == detected
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bad"), "--detect-every", "0"])
     assert r.exit_code == 2 and "Invalid value for '--detect-every'" in r.stderr, r.stderr
+
+
+def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, tmp_path):
+    """``--identity frames:20 --max-frames 3``: exit 0, one warning line (the shape never fixed),
+    and the manifest records identity, settle_frames, detect_scale and detect_every."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    import json
+
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    clip = shifted_clip(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), 3, tmp_path / "c.avi")
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "o"), "--no-video", "--no-progress",
+                                 "--identity", "frames:20", "--detect-every", "4"])
+    assert r.exit_code == 0, r.output
+    message = "the shape was never fixed: 3 frames with a face, 20 needed; each frame kept its own shape"
+    assert r.stderr.splitlines() == [f"candidefit: warning: {message}"]
+    doc = json.loads((tmp_path / "o" / "c_track.json").read_text())
+    assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,
+                                                                                                 "auto", 4)
+    assert doc["shape"] is None and doc["warnings"] == [message]

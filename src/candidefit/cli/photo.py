@@ -357,7 +357,9 @@ def track(
     m = load_model(model)
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
-    job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
+    used = {**detection.used(), "detect_scale": detection.detect_scale, "identity": identity,
+            "settle_frames": settle_frames if share_shape else None}  # recorded in every entry and manifest
+    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m,
                     options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
                                                          detection.min_score, max_frames, video_out, columns,
                                                          openface, gltf, identity=held),

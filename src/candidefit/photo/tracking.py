@@ -231,6 +231,7 @@ def track_video(
             if out is not None:
                 out.fset.discard()
             raise
+        loop.warn_unsettled(interrupted)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
                  "openface_columns": loop.openface_columns}
@@ -348,11 +349,23 @@ class _FrameLoop:
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
-        pool = self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
+        pool = self._pool()
         if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
             self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
             self.guard.anchor = None  # the next frame is fitted cold with this shape: the new anchor
         self.stages["total"] = time.perf_counter() - self.t_start
+
+    def _pool(self) -> int | None:
+        """The frames with a face the shape is fixed from (None: not shared)."""
+        return self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
+
+    def warn_unsettled(self, interrupted: int | None) -> None:
+        """A warning when a run asked for a joint shape (``identity`` "joint" or "auto") went to its end
+        without fixing it (too few frames with a face)."""
+        pool = self._pool()
+        if pool is not None and self.identity is not None and self.fixed_shape is None and interrupted is None:
+            warnings.warn(f"the shape was never fixed: {len(self.shapes)} frames with a face, {pool} needed; "
+                          "each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
         """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
