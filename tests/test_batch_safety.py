@@ -738,3 +738,20 @@ def test_the_output_folder_inside_an_input_folder_is_not_an_input(shared_dir, tm
     for out in (folder / "out", "photos/out"):
         units = plan_units([folder], BatchConfig(out=str(out)), lambda _m: None)
         assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
+
+
+def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_path, capsys):
+    """Line 5 of a 10-face table made malformed: batch.read lists the rows by line, the failed
+    one (its own unit, fitted after the table's chunk) in its place, with its error."""
+    import candidefit.batch
+
+    path, lines = table
+    changed = lines[:11]
+    changed[4] = "abc"
+    path.write_text("\n".join(changed) + "\n", encoding="utf-8")
+    rc, err = _main(capsys, str(path), "-o", str(tmp_path / "out"), "--no-progress")
+    assert rc == 1 and _one_error_line(err) == f"candidefit: error: {path}:5: 1 columns, the header has 138"
+    df = candidefit.batch.read(tmp_path / "out")
+    assert df["line"].tolist() == list(range(2, 12))
+    assert df["item"].tolist()[2:5] == [lines[3].split(",")[0], "abc", lines[5].split(",")[0]]
+    assert df["error"].notna().tolist() == [False] * 3 + [True] + [False] * 6

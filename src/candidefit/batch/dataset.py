@@ -221,8 +221,8 @@ def remove_dataset(out: Path) -> None:
 def read(out) -> Any:
     """The dataset of a batch as one pandas DataFrame: one row per face (per frame of a video; a
     failure is a row with ``error``), the columns of :func:`candidefit.batch.work.columns` and
-    ``input``, in the manifest's unit order, then ``row``. InputError when ``out`` holds no batch
-    or entries a batch does not make."""
+    ``input``, in input order (the manifest's), a table's rows by ``line`` (its malformed rows too),
+    else by unit and ``row``. InputError when ``out`` holds no batch or entries a batch does not make."""
     import pandas as pd
     import pyarrow.dataset as ds
 
@@ -240,5 +240,6 @@ def read(out) -> Any:
     df["input"] = df["input"].astype(str)
     unit = [order[f"input={i}/part-{c:05d}.parquet"] for i, c in zip(df["input"], df["chunk"], strict=True)]
     df.insert(0, "_unit", unit)
-    df = df.sort_values(["_unit", "row"], kind="stable").drop(columns="_unit").reset_index(drop=True)
-    return df
+    df.insert(0, "_input", df.groupby("input")["_unit"].transform("min"))  # a table's skipped rows: by line
+    df = df.sort_values(["_input", "line", "_unit", "row"], kind="stable", na_position="last")
+    return df.drop(columns=["_input", "_unit"]).reset_index(drop=True)
