@@ -755,3 +755,16 @@ def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_pa
     assert df["line"].tolist() == list(range(2, 12))
     assert df["item"].tolist()[2:5] == [lines[3].split(",")[0], "abc", lines[5].split(",")[0]]
     assert df["error"].notna().tolist() == [False] * 3 + [True] + [False] * 6
+    # warnings: "" where none, as in the track table, in the partitions themselves (no null) and as read
+    import pyarrow.parquet as pq
+
+    parts = sorted((tmp_path / "out").glob("input=*/part-*.parquet"))
+    assert len(parts) == 2 and all(pq.read_table(p).column("warnings").null_count == 0 for p in parts)
+    assert df["warnings"][3] == "" and all(isinstance(w, str) for w in df["warnings"])
+    # an older dataset's null warnings read as "" too
+    import pyarrow as pa
+
+    old = pq.read_table(parts[0])
+    k = old.schema.get_field_index("warnings")
+    pq.write_table(old.set_column(k, old.schema.field(k), pa.nulls(old.num_rows, pa.string())), parts[0])
+    assert candidefit.batch.read(tmp_path / "out")["warnings"].tolist() == [""] * 10

@@ -238,6 +238,7 @@ def read(out) -> Any:
     dataset = ds.dataset(files, format="parquet", partitioning="hive", partition_base_dir=str(out))
     df = dataset.to_table().to_pandas()
     df["input"] = df["input"].astype(str)
+    df["warnings"] = df["warnings"].fillna("")  # older datasets wrote null for none, as rows without a result
     unit = [order[f"input={i}/part-{c:05d}.parquet"] for i, c in zip(df["input"], df["chunk"], strict=True)]
     df.insert(0, "_unit", unit)
     df.insert(0, "_input", df.groupby("input")["_unit"].transform("min"))  # a table's skipped rows: by line

@@ -85,7 +85,7 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
                    t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
         if result is None:
             row.update(dict.fromkeys(_RESULT_NAN + tuple(se_columns(model)), math.nan), e_flip=None, converged=None,
-                       method=None, warnings=None, **nan_params)
+                       method=None, warnings="", **nan_params)
         else:
             row.update(_result_values(result, model), **dict(zip(ids, params[j], strict=True)))
             j += 1
@@ -96,13 +96,13 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
 def _result_values(result, model) -> dict[str, Any]:
     """The pose, fit and standard-error columns of the track table (:func:`candidefit.photo.rows.result_columns`:
     the head pose the fit estimated, read once, timed as ``t_pose_s``) and the batch's own measures."""
-    from candidefit.photo.rows import result_columns
+    from candidefit.photo.rows import result_columns, warning_codes
 
     t0 = time.perf_counter()
     values = result_columns(result, model)  # the pose's dict and angles (computed in the fit)
     return dict(values, t_pose_s=time.perf_counter() - t0, mse_px2=float(result.diagnostics.mse_px2),
                 converged=bool(result.diagnostics.converged), method=result.method,
-                warnings="; ".join(w.code for w in result.warnings) or None)
+                warnings=warning_codes(result))
 
 
 @dataclass(frozen=True)
