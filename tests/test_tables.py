@@ -116,7 +116,14 @@ def test_read_track_table_bad_input(model, tmp_path):
     good[cols.index("detected")] = "1"
     rows = read_track_table(_write_table(tmp_path / "t.csv", cols, [good]), model)
     assert len(rows) == 1 and rows[0]["face_found"] is False and rows[0]["e_flip"] is None
-    assert math.isnan(rows[0]["yaw_deg"]) and rows[0]["detected"] == 1
+    assert math.isnan(rows[0]["yaw_deg"]) and rows[0]["detected"] is True  # an older table's 1/0: a bool
+    for text, value in (("True", True), ("False", False), ("0", False)):
+        good[cols.index("detected")] = text
+        assert read_track_table(_write_table(tmp_path / "t.csv", cols, [good]), model)[0]["detected"] is value
+    good[cols.index("detected")] = "2"
+    with pytest.raises(InputError, match=r"d\.csv:2: column detected: bad value '2'"):
+        read_track_table(_write_table(tmp_path / "d.csv", cols, [good]), model)
+    good[cols.index("detected")] = "1"
     # missing columns: one line naming the file and the columns
     path = _write_table(tmp_path / "m.csv", cols[:-1], [good[:-1]])
     with pytest.raises(InputError, match=r"m\.csv: .*missing columns animation:FAP64 bend_nose$") as info:

@@ -447,6 +447,7 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
                       track=TrackOptions(write_video=False, detect_every=4, settle_frames=1))
     assert det.detected == [0, 4, 8] and det.placed == 7
     assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
+    assert all(type(r["detected"]) is bool for r in res.rows)  # a bool, as face_found, shape_fixed, warm_start
     s = res.summary()
     assert (s["detect_every"], s["frames_detected"], s["redetected_frames"], s["frames_with_face"]) == (4, 3, [], 10)
     assert [r["warm_start"] for r in res.rows] == [False, False] + [True] * 8 and res.warm_start_rejected == []
@@ -587,7 +588,7 @@ def test_cli_track_detect_every(shared_dir, tmp_path):
         assert (summary["frames_with_face"], summary["frames_detected"]) == (5, detected)
         assert summary["detect_every"] == (int(flag[1]) if flag else DETECT_EVERY_DEFAULT)  # the CLI's default
         with open(out / "c_track.csv", newline="") as fh:
-            assert sum(int(row["detected"]) for row in csv.DictReader(fh)) == detected
+            assert sum(row["detected"] == "True" for row in csv.DictReader(fh)) == detected
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bad"), "--detect-every", "0"])
     assert r.exit_code == 2 and "Invalid value for '--detect-every'" in r.stderr, r.stderr
 

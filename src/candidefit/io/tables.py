@@ -142,14 +142,16 @@ def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path 
     return naming
 
 
-_BOOL_COLUMNS = ("face_found", "shape_fixed", "warm_start")
-_INT_COLUMNS = ("frame", "detected")
+_BOOL_COLUMNS = ("face_found", "shape_fixed", "warm_start", "detected")
+_INT_COLUMNS = ("frame",)
 
 
 def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
     """A cell of a track table as :func:`candidefit.photo.rows.frame_row` made it."""
     try:
         if column in _BOOL_COLUMNS:
+            if column == "detected" and text in ("1", "0"):  # as older tables wrote it
+                return text == "1"
             if text not in ("True", "False"):
                 raise ValueError
             return text == "True"

@@ -94,7 +94,7 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
-               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=int(bool(detected)),
+               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=bool(detected),
                warnings="" if face is None else warning_codes(face.result))
     if face is None:
         row["e_flip"] = None
