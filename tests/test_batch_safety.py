@@ -768,3 +768,18 @@ def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_pa
     k = old.schema.get_field_index("warnings")
     pq.write_table(old.set_column(k, old.schema.field(k), pa.nulls(old.num_rows, pa.string())), parts[0])
     assert candidefit.batch.read(tmp_path / "out")["warnings"].tolist() == [""] * 10
+
+
+def test_batch_md_example_and_column_count(in_process, table, shared_dir, tmp_path, capsys):
+    """docs/batch.md: its groupby's ``item.str[-4]`` is MUCT's camera a-e (plain and mirrored
+    names, 1000 faces each), and a dataset read has the 193 columns it states."""
+    import candidefit.batch
+
+    names = [line.split(",")[0] for line in table[1][1:]]
+    assert {len(n) for n in names} == {9, 10}  # i000qa-fn, ir027re-mn
+    assert {c: sum(n[-4] == c for n in names) for c in "abcde"} == dict.fromkeys("abcde", 1000)
+    doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
+    assert 'df.groupby(df.item.str[-4])["yaw_deg"].median()' in doc and "193 columns as read" in doc
+    assert _main(capsys, str(table[0]), "-o", str(tmp_path / "out"), "--no-progress")[0] == 0
+    df = candidefit.batch.read(tmp_path / "out")
+    assert len(df.columns) == 193 and sum(c.endswith("_se") for c in df.columns) == 79
