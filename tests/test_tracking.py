@@ -5,6 +5,7 @@ detection every N frames with the landmarks tracked in between (RedetectionPolic
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -615,3 +616,8 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,
                                                                                                  "auto", 4)
     assert doc["shape"] is None and doc["warnings"] == [message]
+    # docs/formats.md's "Track manifest" names every key of the manifest
+    text = (Path(__file__).parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
+    section = text[text.index("### Track manifest"):text.index("## OpenFace CSV")]
+    named = set(re.findall(r"`(\w+)`", section)) | {"warm_start_rejected_frames"}  # its (`_frames`)
+    assert "`warm_start_rejected`(`_frames`)" in section and set(doc) <= named, set(doc) - named
