@@ -195,9 +195,13 @@ def test_track_only_corrupt_exits_2(tmp_path):
     assert r.code == 2 and len(r.error_lines) == 1
 
 
-def test_find_demo_images(shared_dir):
+def test_find_demo_images(shared_dir, tmp_path, monkeypatch):
     assert find_demo_images() == (shared_dir / "images").resolve() or \
         find_demo_images().resolve() == (shared_dir / "images").resolve()
+    (tmp_path / "images").mkdir()
+    (tmp_path / "images" / "obama.jpg").write_bytes((shared_dir / "images" / "obama.jpg").read_bytes())
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path))  # first, when set
+    assert find_demo_images() == tmp_path / "images"
 
 
 def test_demo_on_one_photo(small_photo, tmp_path):

@@ -338,7 +338,18 @@ def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
                     "--no-sweeps", "--no-detect", "--json"], capsys)
     d = json.loads(out)
     assert list(d["groups"]) == ["annotated"] and d["trials"] == 2
-    assert d["warnings"] == [f"{shared_dir / 'images'}: skipped 1 file (not a photo or a photo's .pts): README.md"]
+    assert d["warnings"] == []  # the folder's README.md is no photo to warn about
+
+
+def test_cli_real_reads_candidefit_shared_by_default(shared_dir, tmp_path, capsys, monkeypatch):
+    """Without --images, ``evaluate real`` reads ``$CANDIDEFIT_SHARED/images`` (as ``demo``)."""
+    (tmp_path / "images").mkdir()
+    for name in ("einstein.jpg", "einstein.pts"):
+        (tmp_path / "images" / name).write_bytes((shared_dir / "images" / name).read_bytes())
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path))
+    d = json.loads(_run_cli(["real", "--variants", "A6-WP", "--no-sweeps", "--no-detect", "--json"], capsys))
+    assert d["trials"] == 1 and d["groups"]["annotated"]["faces"] == ["einstein.jpg"]
+    assert d["config"]["images"] == str(tmp_path / "images")
 
 
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):

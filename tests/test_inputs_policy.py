@@ -66,19 +66,20 @@ def test_skipped_line_counts_and_shows_three_examples():
 
 def test_evaluate_real_reads_a_ppm_photo_and_its_pts(tmp_path, shared_dir):
     """The shared annotated photo as PPM, its .pts beside it: an ``annotated`` face; the other
-    files named in one line (not candidefit's own overlay)."""
+    files named in one line (not candidefit's own overlay, nor README.md)."""
     folder = tmp_path / "real"
     folder.mkdir()
     img = read_image(shared_dir / "images" / "einstein.jpg")
     cv2.imwrite(str(folder / "einstein.ppm"), img)
     (folder / "einstein.pts").write_bytes((shared_dir / "images" / "einstein.pts").read_bytes())
     cv2.imwrite(str(folder / "einstein_overlay.png"), _image())
-    (folder / "README.md").write_text("x")
+    (folder / "README.md").write_text("x")  # a data folder's README: left out without a word
+    (folder / "notes.txt").write_text("x")
     warned: list[str] = []
     faces = real_faces(folder, get_scheme("ibug68"), detector=None, warn=warned.append)
     assert [(f.name, f.group, f.image_size) for f in faces] == [("einstein.ppm", "annotated",
                                                                  (img.shape[1], img.shape[0]))]
-    assert warned == [f"{folder}: skipped 1 file (not a photo or a photo's .pts): README.md"]
+    assert warned == [f"{folder}: skipped 1 file (not a photo or a photo's .pts): notes.txt"]
     assert folder_photos(folder, warned.append) == [folder / "einstein.ppm"]
 
 

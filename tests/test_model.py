@@ -534,6 +534,23 @@ def test_cli_model_install(places, lines, tmp_path, capsys):
     assert find_model() == dest
 
 
+def test_cli_model_install_refuses_to_replace_another_model_without_force(places, lines, tmp_path, capsys):
+    """Another model installed: one line naming it and --force, exit 2, it stays; the same model
+    again, or --force, installs."""
+    dest = places["user"]
+    other = write(tmp_path, edit(lines, find(lines, "# AUV2") + 2, "20 0 0.01 0"), "other.wfm")
+    assert dest.read_bytes() != other.read_bytes()
+    before = dest.read_bytes()
+    assert main(["model", "install", str(other)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith(f"candidefit: error: {dest} holds another model")
+    assert err.rstrip().endswith("give --force to replace it") and dest.read_bytes() == before
+    assert main(["model", "install", str(other), "--force"]) == 0
+    assert dest.read_bytes() == other.read_bytes()
+    assert main(["model", "install", str(other)]) == 0  # the same model: no question
+    capsys.readouterr()
+
+
 def test_cli_model_install_takes_model_as_every_command_does(places, lines, tmp_path, capsys):
     """``model install --model FILE`` is ``model install FILE`` (README: every command takes
     --model); two different files, or none, is one line and exit 2, nothing installed."""

@@ -81,7 +81,9 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
-    landmarks: str = typer.Option("ibug68", "--landmarks", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
+    scheme: str = typer.Option("ibug68", "--scheme", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
+    landmarks: str | None = typer.Option(None, "--landmarks", help="The old name of --scheme (kept).",
+                                         show_default=False),
     lambda_c: float = LambdaCOpt,
     full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
                               "landmarks' rows)."),
@@ -95,13 +97,16 @@ def subsets(
 
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
+    if landmarks is not None and scheme not in ("ibug68", landmarks):
+        raise InputError("--landmarks is the old name of --scheme: give one")
+    name = landmarks if landmarks is not None else scheme
     try:
-        scheme = get_scheme(landmarks, m)
-    except InputError as exc:  # the scheme argument is --landmarks here
-        raise exc.named("--landmarks") from None
-    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full, M_I=scheme.pair_rows(m.A))
-    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full, M_I=scheme.pair_rows(m.S))
-    out: dict[str, Any] = {"landmarks": scheme.name, "feature_points": int(len(scheme.vertex_indices)), "lambda_c": lc,
+        chosen = get_scheme(name, m)
+    except InputError as exc:
+        raise exc.named("--scheme" if landmarks is None else "--landmarks") from None
+    a = split_parameters(m.A, chosen.vertex_indices, m.animation_unit_names, lc, not full, M_I=chosen.pair_rows(m.A))
+    s = split_parameters(m.S, chosen.vertex_indices, m.shape_unit_names, lc, not full, M_I=chosen.pair_rows(m.S))
+    out: dict[str, Any] = {"landmarks": chosen.name, "feature_points": int(len(chosen.vertex_indices)), "lambda_c": lc,
                            "correlation": "full" if full else "restricted",
                            "estimable_animation_units": len(a.estimable), "estimable_shape_units": len(s.estimable),
                            "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
@@ -113,7 +118,7 @@ def subsets(
     if json_out:
         _print_json(out)
         return
-    typer.echo(f"scheme {scheme.name}: {out['feature_points']} feature points with vertices; "
+    typer.echo(f"scheme {chosen.name}: {out['feature_points']} feature points with vertices; "
                f"lambda_c = {lc} ({out['correlation']} correlation)")
     typer.echo(f"estimable: {out['estimable_animation_units']} of {m.n_animation_units} animation units, "
                f"{out['estimable_shape_units']} of {m.n_shape_units} shape units")
@@ -152,6 +157,7 @@ def model_install(
                                        metavar="FILE", help="The .wfm file to validate and install."),
     model: Path | None = typer.Option(None, "--model", exists=True, dir_okay=False, readable=True,
                                       help="The same as FILE (as every command, install takes --model)."),
+    force: bool = typer.Option(False, "--force", help="Replace another model installed there."),
 ):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory.
 
@@ -165,8 +171,26 @@ def model_install(
     file = file if file is not None else model
     if file is None:
         raise InputError("give the .wfm file to install: candidefit model install FILE (or --model FILE)")
+    _check_replaced(file, force)
     dest = install_model(file)
     stdout_line(f"installed {file} -> {dest}")
+
+
+def _check_replaced(file: Path, force: bool) -> None:
+    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint (an
+    unreadable one too) with ``file``."""
+    from candidefit.model.lookup import load_model, user_model_path
+
+    dest = user_model_path()
+    if force or not dest.is_file() or dest.read_bytes() == file.read_bytes():
+        return
+    new = load_model(file).fingerprint  # an invalid FILE: its own error first
+    try:
+        old = load_model(dest).fingerprint
+    except InputError:
+        old = "unreadable"
+    if old != new:
+        raise InputError(f"{dest} holds another model (fingerprint {old}, {file}: {new}); give --force to replace it")
 
 
 @model_app.command("path", cls=HelpCommand)

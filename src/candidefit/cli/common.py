@@ -36,6 +36,16 @@ _CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 ALIASES = {"path": "model", "out": "output", "detector": "detector_name"}
 
 
+def env_shared(folder: str):
+    """``$CANDIDEFIT_SHARED/FOLDER`` when that variable is set (the data folder ``demo`` and
+    ``evaluate real`` read by default), else None."""
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("CANDIDEFIT_SHARED")
+    return Path(root) / folder if root else None
+
+
 def flag_names() -> dict[str, str]:
     """The flag of each parameter of every command, read from the commands' own declarations
     (its longest name: ``lambda_t`` → ``--lambda``; an argument only where no option has the

@@ -23,6 +23,7 @@ from candidefit.cli.common import (
     ProgressBar,
     capped_to_cpus,
     console,
+    env_shared,
     interruptible,
     legacy_group,
     note_cold_kernels,
@@ -177,7 +178,8 @@ def synthetic(
 
 @_data_set("real")
 def real(images: Path | None = typer.Option(None, "--images", help="Folder of photos, .pts annotations beside them "
-                                            "where there are (default ../shared/images)."),
+                                            "where there are (default $CANDIDEFIT_SHARED/images, else "
+                                            "../shared/images)."),
          no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
          detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
                                       "mediapipe."),
@@ -185,6 +187,7 @@ def real(images: Path | None = typer.Option(None, "--images", help="Folder of ph
          no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
          json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """Photos: their .pts annotations and the faces dlib detects."""
+    images = images if images is not None else env_shared("images")  # None: the library's ../shared/images
     if detector != "dlib":
         from candidefit.evaluation.protocol import EvaluationConfig
 

@@ -9,7 +9,6 @@ one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) f
 
 from __future__ import annotations
 
-import os
 import signal
 from collections.abc import Callable
 from dataclasses import replace
@@ -23,6 +22,7 @@ from candidefit.cli.common import (
     ProgressBar,
     cli_message,
     console,
+    env_shared,
     error_line,
     interruptible,
     note_cold_kernels,
@@ -490,10 +490,9 @@ def _track_entry(res) -> dict:
 def find_demo_images() -> Path:
     """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
     beside the checkout or the current folder (none: an InputError)."""
-    candidates = []
-    if os.environ.get("CANDIDEFIT_SHARED"):
-        candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
     from candidefit.util.paths import shared_dir
+
+    candidates = [c for c in (env_shared("images"),) if c is not None]
 
     candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:

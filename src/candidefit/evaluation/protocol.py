@@ -348,7 +348,7 @@ def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
     """The photos of ``folder`` (not recursive), sorted by name: the files of an image ending
     (:data:`candidefit.photo.imaging.IMAGE_SUFFIXES`) but candidefit's own outputs (``NAME_overlay.png``,
     :data:`candidefit.photo.outputs.OUTPUT_IMAGE_SUFFIXES`). The other files, but each photo's
-    ``.pts``, those outputs and hidden files, are named in one line to ``warn``."""
+    ``.pts``, those outputs, hidden files and a data folder's ``README*``, are named in one line to ``warn``."""
     from candidefit.photo.imaging import is_image_name, skipped_files_line
     from candidefit.photo.outputs import OUTPUT_IMAGE_SUFFIXES
 
@@ -356,7 +356,8 @@ def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
                    if p.is_file() and not p.name.startswith(".") and not p.name.endswith(OUTPUT_IMAGE_SUFFIXES))
     photos = [p for p in files if is_image_name(p.name)]
     used = set(photos) | {p.with_suffix(".pts") for p in photos}
-    note = skipped_files_line(folder, [p.name for p in files if p not in used], "not a photo or a photo's .pts")
+    others = [p.name for p in files if p not in used and not p.name.upper().startswith("README")]
+    note = skipped_files_line(folder, others, "not a photo or a photo's .pts")
     if note is not None:
         warn(note)
     return photos
