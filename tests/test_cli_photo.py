@@ -258,3 +258,20 @@ def test_track_of_a_video_without_a_face_writes_nothing_and_keeps_the_earlier_se
     assert main(["track", str(clip), "--no-progress", "--json", "-o", str(out)]) == 2
     d = json.loads(capsys.readouterr().out)
     assert d["video"] == str(clip) and d["error"] == f"{clip}: no face found in any of 3 frames; nothing written"
+
+
+def test_face_line_leaves_out_a_missing_score(model, shared_dir):
+    """A face without a score (MediaPipe's mesh unseen by its full-range detector: NaN; given
+    landmarks: None) has no ``score`` in its line; a scored one has it to two decimals."""
+    import math
+
+    from candidefit.cli.photo import _face_line
+    from candidefit.fit.fitting import fit_landmarks
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.pipeline import FaceFit
+
+    pts = read_landmarks(shared_dir / "images" / "einstein.pts")
+    r = fit_landmarks(pts, "ibug68", model, image_size=(817, 1024))
+    lines = [_face_line(0, FaceFit(r, pts, "ibug68", (0.0, 0.0, 9.0, 9.0), c, {"fit": 0.1}))
+             for c in (math.nan, None, 0.934)]
+    assert "score" not in lines[0] and "score" not in lines[1] and "  score 0.93  " in lines[2]

@@ -125,7 +125,8 @@ def _face_line(k: int, face) -> str:
         pose = "yaw/pitch/roll " + "/".join(f"{round(p[k_], 1) + 0.0:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
-    score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
+    scored = face.confidence is not None and face.confidence == face.confidence  # NaN: no score (MediaPipe)
+    score = f"score {face.confidence:.2f}  " if scored else ""
     return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}{pose}  "
             f"rmse {r.diagnostics.reprojection_rmse_px:.2f} px  e_flip {r.diagnostics.e_flip}  "
             f"fit {face.timing['fit']:.2f} s")
