@@ -253,8 +253,7 @@ def real_run(model, shared_dir, detector):
 def test_real_faces_annotated_and_dlib_groups(real_run, shared_dir):
     res, warned = real_run
     s = res.summary
-    assert warned == s["warnings"] == [f"{shared_dir / 'images'}: skipped 1 file (not a photo or a photo's .pts): "
-                                       "README.md"]
+    assert warned == s["warnings"] == []  # the folder's README.md is no photo to warn about
     assert s["faces"] == ["einstein.jpg", "image_0010.png"] + SHARED_DLIB_FACES and s["trials"] == 7
     assert list(s["groups"]) == ["annotated", "dlib"]
     assert s["groups"]["annotated"]["faces"] == ["einstein.jpg", "image_0010.png"]
@@ -363,8 +362,7 @@ def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkey
     warned = []
     faces = real_faces(shared_dir / "images", get_scheme("ibug68", model), "auto", warn=warned.append)
     assert [(f.name, f.group) for f in faces] == [("einstein.jpg", "annotated"), ("image_0010.png", "annotated")]
-    assert len(warned) == 2 and warned[0].startswith("dlib group skipped: ") and "\n" not in warned[0]
-    assert warned[1].endswith("skipped 1 file (not a photo or a photo's .pts): README.md")
+    assert len(warned) == 1 and warned[0].startswith("dlib group skipped: ") and "\n" not in warned[0]
 
 
 def test_folder_without_any_face_is_refused(model, tmp_path):
