@@ -28,7 +28,7 @@ from candidefit.cli.common import (
     stdout_line,
 )
 from candidefit.cli.common import print_json as _print_json
-from candidefit.cli.options import LambdaCOpt
+from candidefit.cli.options import LambdaCOpt, check_scheme
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(name="candidefit",
@@ -91,7 +91,6 @@ def subsets(
     json_out: bool = JsonOpt,
 ):
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
-    from candidefit.fit.schemes import get_scheme
     from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
@@ -99,11 +98,7 @@ def subsets(
     m = load_model(model)
     if landmarks is not None and scheme not in ("ibug68", landmarks):
         raise InputError("--landmarks is the old name of --scheme: give one")
-    name = landmarks if landmarks is not None else scheme
-    try:
-        chosen = get_scheme(name, m)
-    except InputError as exc:
-        raise exc.named("--scheme" if landmarks is None else "--landmarks") from None
+    chosen = check_scheme(scheme, m) if landmarks is None else check_scheme(landmarks, m, "--landmarks")
     a = split_parameters(m.A, chosen.vertex_indices, m.animation_unit_names, lc, not full, M_I=chosen.pair_rows(m.A))
     s = split_parameters(m.S, chosen.vertex_indices, m.shape_unit_names, lc, not full, M_I=chosen.pair_rows(m.S))
     out: dict[str, Any] = {"landmarks": chosen.name, "feature_points": int(len(chosen.vertex_indices)), "lambda_c": lc,
