@@ -485,6 +485,16 @@ def test_a_bad_scheme_is_refused_before_anything_starts(in_process, pts, shared_
     assert not in_process and not (tmp_path / "deep").exists()
 
 
+def test_a_scheme_no_input_uses_is_said_to_be_ignored(in_process, table, tmp_path, capsys):
+    """--scheme ibug49 on a MUCT table (its points are muct68 whatever it says): one warning line, the run goes on."""
+    rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--scheme", "ibug49", "--no-progress")
+    assert rc == 0 and [ln for ln in err.splitlines() if "warning" in ln] == [
+        "candidefit: warning: --scheme is ignored: it is the scheme of landmark files (.pts, .json), and no input "
+        "is one"]
+    rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--no-progress")
+    assert rc == 2 and "other settings" in err  # the scheme is in the fingerprint all the same
+
+
 def test_max_pixels_failure_names_the_flag(in_process, shared_dir, tmp_path, capsys):
     """A photo over --max-pixels: its failure line names --max-pixels (the row keeps max_pixels)."""
     rc, err = _main(capsys, str(shared_dir / "images" / "einstein.jpg"), "-o", str(tmp_path / "o"),

@@ -33,6 +33,7 @@ from candidefit.cli.options import (
     SchemeOpt,
     check_image_size,
     check_scheme,
+    ignored,
     max_pixels_limit,
     shared_options,
 )
@@ -103,6 +104,8 @@ def batch(
     check_image_size(image_size)
     m = load_model(model)
     check_scheme(scheme, m)
+    if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") for p in inputs):
+        ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one")
     with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _restart_named():
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
