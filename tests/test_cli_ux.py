@@ -569,6 +569,7 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
     _, where, _ = _run(capsys, ["model", "path", "--model", "link.wfm"])
     expected = str(Path(model_path).resolve())
     assert info.splitlines()[0] == f"CANDIDE-3 model {expected}" and where.splitlines()[-1] == f"using: {expected}"
+    assert where.splitlines()[0] == f"explicit path: link.wfm  (exists: {expected})"  # the link and where it leads
 
 
 def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch, tmp_path, capsys):

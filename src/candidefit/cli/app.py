@@ -194,7 +194,9 @@ def model_path(model: Path | None = ModelOpt):
     from candidefit.model.lookup import find_model, model_search_path
 
     for how, p in model_search_path(model):
-        stdout_line(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
+        real = p.resolve() if p.is_file() else None  # a path through a link: where it leads, as 'using' names it
+        shown = "" if real is None else f"  (exists{'' if real == p.absolute() else f': {real}'})"
+        stdout_line(f"{how}: {p}{shown}")
     stdout_line(f"using: {find_model(model).resolve()}")  # the file read: the path 'info' and the results show
 
 
