@@ -469,6 +469,41 @@ def test_bad_only_input_is_refused_before_anything_starts(in_process, shared_dir
     assert not in_process and not (tmp_path / "deep").exists()
 
 
+@pytest.mark.parametrize("table", [False, True])
+def test_a_bad_scheme_is_refused_before_anything_starts(in_process, pts, shared_dir, tmp_path, capsys, monkeypatch,
+                                                        table):
+    """--scheme bogus, on a landmark file or on a MUCT table (which does not use it): one line
+    naming --scheme, exit 2, no cluster, no -o folder."""
+    import candidefit.batch.runner as runner
+
+    monkeypatch.setattr(runner, "_Cluster", None)
+    source = shared_dir / "muct" / "muct68.csv" if table else pts
+    out = tmp_path / "deep" / "out"
+    rc, err = _main(capsys, str(source), "-o", str(out), "--scheme", "bogus", *PTS_ARGS)
+    assert rc == 2 and _one_error_line(err).startswith("candidefit: error: --scheme must be one of ibug68, "), err
+    assert err.rstrip().endswith("got 'bogus'")
+    assert not in_process and not (tmp_path / "deep").exists()
+
+
+def test_a_scheme_no_input_uses_is_said_to_be_ignored(in_process, table, tmp_path, capsys):
+    """--scheme ibug49 on a MUCT table (its points are muct68 whatever it says): one warning line, the run goes on."""
+    rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--scheme", "ibug49", "--no-progress")
+    assert rc == 0 and [ln for ln in err.splitlines() if "warning" in ln] == [
+        "candidefit: warning: --scheme is ignored: it is the scheme of landmark files (.pts, .json), and no input "
+        "is one"]
+    rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--no-progress")
+    assert rc == 2 and "other settings" in err  # the scheme is in the fingerprint all the same
+
+
+def test_max_pixels_failure_names_the_flag(in_process, shared_dir, tmp_path, capsys):
+    """A photo over --max-pixels: its failure line names --max-pixels (the row keeps max_pixels)."""
+    rc, err = _main(capsys, str(shared_dir / "images" / "einstein.jpg"), "-o", str(tmp_path / "o"),
+                    "--max-pixels", "1000", "--no-progress")
+    assert rc == 2 and _one_error_line(err) == (
+        f"candidefit: error: {shared_dir / 'images' / 'einstein.jpg'}: --max-pixels 1000 refuses this image of "
+        "817 x 1024 = 0.8 MP (downscale it, or raise the limit; 0 = no limit)"), err
+
+
 def test_a_run_refused_once_the_folder_was_made_leaves_nothing(in_process, pts, tmp_path, capsys, monkeypatch):
     """A cluster that cannot be started (after the checks): one line, exit 2, and neither the
     new -o (nor its new parents), nor a manifest or lock file left in an existing empty folder."""
@@ -713,3 +748,48 @@ def test_the_output_folder_inside_an_input_folder_is_not_an_input(shared_dir, tm
     for out in (folder / "out", "photos/out"):
         units = plan_units([folder], BatchConfig(out=str(out)), lambda _m: None)
         assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
+
+
+def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_path, capsys):
+    """Line 5 of a 10-face table made malformed: batch.read lists the rows by line, the failed
+    one (its own unit, fitted after the table's chunk) in its place, with its error."""
+    import candidefit.batch
+
+    path, lines = table
+    changed = lines[:11]
+    changed[4] = "abc"
+    path.write_text("\n".join(changed) + "\n", encoding="utf-8")
+    rc, err = _main(capsys, str(path), "-o", str(tmp_path / "out"), "--no-progress")
+    assert rc == 1 and _one_error_line(err) == f"candidefit: error: {path}:5: 1 columns, the header has 138"
+    df = candidefit.batch.read(tmp_path / "out")
+    assert df["line"].tolist() == list(range(2, 12))
+    assert df["item"].tolist()[2:5] == [lines[3].split(",")[0], "abc", lines[5].split(",")[0]]
+    assert df["error"].notna().tolist() == [False] * 3 + [True] + [False] * 6
+    # warnings: "" where none, as in the track table, in the partitions themselves (no null) and as read
+    import pyarrow.parquet as pq
+
+    parts = sorted((tmp_path / "out").glob("input=*/part-*.parquet"))
+    assert len(parts) == 2 and all(pq.read_table(p).column("warnings").null_count == 0 for p in parts)
+    assert df["warnings"][3] == "" and all(isinstance(w, str) for w in df["warnings"])
+    # an older dataset's null warnings read as "" too
+    import pyarrow as pa
+
+    old = pq.read_table(parts[0])
+    k = old.schema.get_field_index("warnings")
+    pq.write_table(old.set_column(k, old.schema.field(k), pa.nulls(old.num_rows, pa.string())), parts[0])
+    assert candidefit.batch.read(tmp_path / "out")["warnings"].tolist() == [""] * 10
+
+
+def test_batch_md_example_and_column_count(in_process, table, shared_dir, tmp_path, capsys):
+    """docs/batch.md: its groupby's ``item.str[-4]`` is MUCT's camera a-e (plain and mirrored
+    names, 1000 faces each), and a dataset read has the 193 columns it states."""
+    import candidefit.batch
+
+    names = [line.split(",")[0] for line in table[1][1:]]
+    assert {len(n) for n in names} == {9, 10}  # i000qa-fn, ir027re-mn
+    assert {c: sum(n[-4] == c for n in names) for c in "abcde"} == dict.fromkeys("abcde", 1000)
+    doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
+    assert 'df.groupby(df.item.str[-4])["yaw_deg"].median()' in doc and "193 columns as read" in doc
+    assert _main(capsys, str(table[0]), "-o", str(tmp_path / "out"), "--no-progress")[0] == 0
+    df = candidefit.batch.read(tmp_path / "out")
+    assert len(df.columns) == 193 and sum(c.endswith("_se") for c in df.columns) == 79

@@ -253,8 +253,7 @@ def real_run(model, shared_dir, detector):
 def test_real_faces_annotated_and_dlib_groups(real_run, shared_dir):
     res, warned = real_run
     s = res.summary
-    assert warned == s["warnings"] == [f"{shared_dir / 'images'}: skipped 1 file (not a photo or a photo's .pts): "
-                                       "README.md"]
+    assert warned == s["warnings"] == []  # the folder's README.md is no photo to warn about
     assert s["faces"] == ["einstein.jpg", "image_0010.png"] + SHARED_DLIB_FACES and s["trials"] == 7
     assert list(s["groups"]) == ["annotated", "dlib"]
     assert s["groups"]["annotated"]["faces"] == ["einstein.jpg", "image_0010.png"]
@@ -338,7 +337,18 @@ def test_cli_real_no_detect_gives_annotated_group_only(shared_dir, capsys):
                     "--no-sweeps", "--no-detect", "--json"], capsys)
     d = json.loads(out)
     assert list(d["groups"]) == ["annotated"] and d["trials"] == 2
-    assert d["warnings"] == [f"{shared_dir / 'images'}: skipped 1 file (not a photo or a photo's .pts): README.md"]
+    assert d["warnings"] == []  # the folder's README.md is no photo to warn about
+
+
+def test_cli_real_reads_candidefit_shared_by_default(shared_dir, tmp_path, capsys, monkeypatch):
+    """Without --images, ``evaluate real`` reads ``$CANDIDEFIT_SHARED/images`` (as ``demo``)."""
+    (tmp_path / "images").mkdir()
+    for name in ("einstein.jpg", "einstein.pts"):
+        (tmp_path / "images" / name).write_bytes((shared_dir / "images" / name).read_bytes())
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path))
+    d = json.loads(_run_cli(["real", "--variants", "A6-WP", "--no-sweeps", "--no-detect", "--json"], capsys))
+    assert d["trials"] == 1 and d["groups"]["annotated"]["faces"] == ["einstein.jpg"]
+    assert d["config"]["images"] == str(tmp_path / "images")
 
 
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
@@ -352,8 +362,7 @@ def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkey
     warned = []
     faces = real_faces(shared_dir / "images", get_scheme("ibug68", model), "auto", warn=warned.append)
     assert [(f.name, f.group) for f in faces] == [("einstein.jpg", "annotated"), ("image_0010.png", "annotated")]
-    assert len(warned) == 2 and warned[0].startswith("dlib group skipped: ") and "\n" not in warned[0]
-    assert warned[1].endswith("skipped 1 file (not a photo or a photo's .pts): README.md")
+    assert len(warned) == 1 and warned[0].startswith("dlib group skipped: ") and "\n" not in warned[0]
 
 
 def test_folder_without_any_face_is_refused(model, tmp_path):

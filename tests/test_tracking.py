@@ -5,6 +5,7 @@ detection every N frames with the landmarks tracked in between (RedetectionPolic
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -447,6 +448,7 @@ def test_steady_face_is_detected_on_frames_0_n_2n_only(annotated_face, model, tm
                       track=TrackOptions(write_video=False, detect_every=4, settle_frames=1))
     assert det.detected == [0, 4, 8] and det.placed == 7
     assert [r["detected"] for r in res.rows] == [1, 0, 0, 0, 1, 0, 0, 0, 1, 0]
+    assert all(type(r["detected"]) is bool for r in res.rows)  # a bool, as face_found, shape_fixed, warm_start
     s = res.summary()
     assert (s["detect_every"], s["frames_detected"], s["redetected_frames"], s["frames_with_face"]) == (4, 3, [], 10)
     assert [r["warm_start"] for r in res.rows] == [False, False] + [True] * 8 and res.warm_start_rejected == []
@@ -587,6 +589,35 @@ def test_cli_track_detect_every(shared_dir, tmp_path):
         assert (summary["frames_with_face"], summary["frames_detected"]) == (5, detected)
         assert summary["detect_every"] == (int(flag[1]) if flag else DETECT_EVERY_DEFAULT)  # the CLI's default
         with open(out / "c_track.csv", newline="") as fh:
-            assert sum(int(row["detected"]) for row in csv.DictReader(fh)) == detected
+            assert sum(row["detected"] == "True" for row in csv.DictReader(fh)) == detected
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "bad"), "--detect-every", "0"])
     assert r.exit_code == 2 and "Invalid value for '--detect-every'" in r.stderr, r.stderr
+
+
+def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, tmp_path):
+    """``--identity frames:20 --max-frames 3``: exit 0, one warning line (the shape never fixed),
+    and the manifest records identity, settle_frames, detect_scale and detect_every."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    import json
+
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    img = cv2.imread(str(shared_dir / "images" / "obama.jpg"))[60:520, 240:760]
+    clip = shifted_clip(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), 3, tmp_path / "c.avi")
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "o"), "--no-video", "--no-progress",
+                                 "--identity", "frames:20", "--detect-every", "4"])
+    assert r.exit_code == 0, r.output
+    message = "the shape was never fixed: 3 frames with a face, 20 needed; each frame kept its own shape"
+    assert r.stderr.splitlines() == [f"candidefit: warning: {message}"]
+    doc = json.loads((tmp_path / "o" / "c_track.json").read_text())
+    assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,
+                                                                                                 "auto", 4)
+    assert doc["shape"] is None and doc["warnings"] == [message]
+    # docs/formats.md's "Track manifest" names every key of the manifest
+    text = (Path(__file__).parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
+    section = text[text.index("### Track manifest"):text.index("## OpenFace CSV")]
+    named = set(re.findall(r"`(\w+)`", section)) | {"warm_start_rejected_frames"}  # its (`_frames`)
+    assert "`warm_start_rejected`(`_frames`)" in section and set(doc) <= named, set(doc) - named

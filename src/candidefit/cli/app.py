@@ -28,7 +28,7 @@ from candidefit.cli.common import (
     stdout_line,
 )
 from candidefit.cli.common import print_json as _print_json
-from candidefit.cli.options import LambdaCOpt
+from candidefit.cli.options import LambdaCOpt, check_scheme
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(name="candidefit",
@@ -81,7 +81,9 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
-    landmarks: str = typer.Option("ibug68", "--landmarks", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
+    scheme: str = typer.Option("ibug68", "--scheme", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
+    landmarks: str | None = typer.Option(None, "--landmarks", help="The old name of --scheme (kept).",
+                                         show_default=False),
     lambda_c: float = LambdaCOpt,
     full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
                               "landmarks' rows)."),
@@ -89,19 +91,17 @@ def subsets(
     json_out: bool = JsonOpt,
 ):
     """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
-    from candidefit.fit.schemes import get_scheme
     from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
-    try:
-        scheme = get_scheme(landmarks, m)
-    except InputError as exc:  # the scheme argument is --landmarks here
-        raise exc.named("--landmarks") from None
-    a = split_parameters(m.A, scheme.vertex_indices, m.animation_unit_names, lc, not full, M_I=scheme.pair_rows(m.A))
-    s = split_parameters(m.S, scheme.vertex_indices, m.shape_unit_names, lc, not full, M_I=scheme.pair_rows(m.S))
-    out: dict[str, Any] = {"landmarks": scheme.name, "feature_points": int(len(scheme.vertex_indices)), "lambda_c": lc,
+    if landmarks is not None and scheme not in ("ibug68", landmarks):
+        raise InputError("--landmarks is the old name of --scheme: give one")
+    chosen = check_scheme(scheme, m) if landmarks is None else check_scheme(landmarks, m, "--landmarks")
+    a = split_parameters(m.A, chosen.vertex_indices, m.animation_unit_names, lc, not full, M_I=chosen.pair_rows(m.A))
+    s = split_parameters(m.S, chosen.vertex_indices, m.shape_unit_names, lc, not full, M_I=chosen.pair_rows(m.S))
+    out: dict[str, Any] = {"landmarks": chosen.name, "feature_points": int(len(chosen.vertex_indices)), "lambda_c": lc,
                            "correlation": "full" if full else "restricted",
                            "estimable_animation_units": len(a.estimable), "estimable_shape_units": len(s.estimable),
                            "non_estimable_animation_units": [m.animation_unit_names[i] for i in a.non_estimable],
@@ -113,7 +113,7 @@ def subsets(
     if json_out:
         _print_json(out)
         return
-    typer.echo(f"scheme {scheme.name}: {out['feature_points']} feature points with vertices; "
+    typer.echo(f"scheme {chosen.name}: {out['feature_points']} feature points with vertices; "
                f"lambda_c = {lc} ({out['correlation']} correlation)")
     typer.echo(f"estimable: {out['estimable_animation_units']} of {m.n_animation_units} animation units, "
                f"{out['estimable_shape_units']} of {m.n_shape_units} shape units")
@@ -152,6 +152,7 @@ def model_install(
                                        metavar="FILE", help="The .wfm file to validate and install."),
     model: Path | None = typer.Option(None, "--model", exists=True, dir_okay=False, readable=True,
                                       help="The same as FILE (as every command, install takes --model)."),
+    force: bool = typer.Option(False, "--force", help="Replace another model installed there."),
 ):
     """Validate a CANDIDE-3 .wfm file and copy it to the per-user data directory.
 
@@ -165,8 +166,26 @@ def model_install(
     file = file if file is not None else model
     if file is None:
         raise InputError("give the .wfm file to install: candidefit model install FILE (or --model FILE)")
+    _check_replaced(file, force)
     dest = install_model(file)
     stdout_line(f"installed {file} -> {dest}")
+
+
+def _check_replaced(file: Path, force: bool) -> None:
+    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint (an
+    unreadable one too) with ``file``."""
+    from candidefit.model.lookup import load_model, user_model_path
+
+    dest = user_model_path()
+    if force or not dest.is_file() or dest.read_bytes() == file.read_bytes():
+        return
+    new = load_model(file).fingerprint  # an invalid FILE: its own error first
+    try:
+        old = load_model(dest).fingerprint
+    except InputError:
+        old = "unreadable"
+    if old != new:
+        raise InputError(f"{dest} holds another model (fingerprint {old}, {file}: {new}); give --force to replace it")
 
 
 @model_app.command("path", cls=HelpCommand)
@@ -175,7 +194,9 @@ def model_path(model: Path | None = ModelOpt):
     from candidefit.model.lookup import find_model, model_search_path
 
     for how, p in model_search_path(model):
-        stdout_line(f"{how}: {p}{'  (exists)' if p.is_file() else ''}")
+        real = p.resolve() if p.is_file() else None  # a path through a link: where it leads, as 'using' names it
+        shown = "" if real is None else f"  (exists{'' if real == p.absolute() else f': {real}'})"
+        stdout_line(f"{how}: {p}{shown}")
     stdout_line(f"using: {find_model(model).resolve()}")  # the file read: the path 'info' and the results show
 
 

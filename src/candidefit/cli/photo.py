@@ -9,7 +9,6 @@ one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) f
 
 from __future__ import annotations
 
-import os
 import signal
 from collections.abc import Callable
 from dataclasses import replace
@@ -23,6 +22,7 @@ from candidefit.cli.common import (
     ProgressBar,
     cli_message,
     console,
+    env_shared,
     error_line,
     interruptible,
     note_cold_kernels,
@@ -44,6 +44,7 @@ from candidefit.cli.options import (
     SchemeOpt,
     check_extras,
     check_image_size,
+    check_scheme,
     max_pixels_limit,
     shared_options,
 )
@@ -124,7 +125,8 @@ def _face_line(k: int, face) -> str:
         pose = "yaw/pitch/roll " + "/".join(f"{round(p[k_], 1) + 0.0:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
-    score = "" if face.confidence is None else f"score {face.confidence:.2f}  "
+    scored = face.confidence is not None and face.confidence == face.confidence  # NaN: no score (MediaPipe)
+    score = f"score {face.confidence:.2f}  " if scored else ""
     return (f"  face {k}: box {', '.join(f'{v:.0f}' for v in face.box)}  {score}{pose}  "
             f"rmse {r.diagnostics.reprojection_rmse_px:.2f} px  e_flip {r.diagnostics.e_flip}  "
             f"fit {face.timing['fit']:.2f} s")
@@ -171,7 +173,7 @@ def fit(
     detection.check()  # the same check, whatever the input
     options = fitting.options()
     m = load_model(model)
-    _check_scheme(scheme, m)
+    check_scheme(scheme, m)
     _warn_ignored(detection, landmarks, scheme, all_faces)
     out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
@@ -231,17 +233,6 @@ def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
-
-
-def _check_scheme(scheme: str, model) -> None:
-    """Refuse an unknown ``--scheme``, also when it is not used (detection)."""
-    from candidefit.fit.schemes import get_scheme
-
-    try:
-        get_scheme(scheme, model)
-    except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
-        named = exc.named("--scheme")
-        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
@@ -367,7 +358,9 @@ def track(
     m = load_model(model)
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
-    job = _TrackJob(lambda: detection.detector(tracking=True), detection.used(), source, json_out, model=m,
+    used = {**detection.used(), "detect_scale": detection.detect_scale, "identity": identity,
+            "settle_frames": settle_frames if share_shape else None}  # recorded in every entry and manifest
+    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m,
                     options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
                                                          detection.min_score, max_frames, video_out, columns,
                                                          openface, gltf, identity=held),
@@ -498,10 +491,9 @@ def _track_entry(res) -> dict:
 def find_demo_images() -> Path:
     """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
     beside the checkout or the current folder (none: an InputError)."""
-    candidates = []
-    if os.environ.get("CANDIDEFIT_SHARED"):
-        candidates.append(Path(os.environ["CANDIDEFIT_SHARED"]) / "images")
     from candidefit.util.paths import shared_dir
+
+    candidates = [c for c in (env_shared("images"),) if c is not None]
 
     candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
