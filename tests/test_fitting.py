@@ -605,6 +605,7 @@ def test_methods_choose_their_procedure_and_camera(model, face):
     with pytest.raises(InputError, match="camera does not apply") as exc:
         fit_landmarks(f, scheme, model, method="A", camera="projective")
     assert exc.value.param == "camera"
+    assert str(exc.value.named("--camera")).startswith("--camera does not apply to method A:")  # the CLI's line
 
 
 def test_jaw_outline_is_model_data(model):

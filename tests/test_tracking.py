@@ -610,7 +610,7 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "o"), "--no-video", "--no-progress",
                                  "--identity", "frames:20", "--detect-every", "4"])
     assert r.exit_code == 0, r.output
-    message = "the shape was never fixed: 3 frames with a face, 20 needed; each frame kept its own shape"
+    message = f"{clip}: the shape was never fixed: 3 frames with a face, 20 needed; each frame kept its own shape"
     assert r.stderr.splitlines() == [f"candidefit: warning: {message}"]
     doc = json.loads((tmp_path / "o" / "c_track.json").read_text())
     assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,

@@ -116,6 +116,7 @@ def test_track_frames_carry_the_pose_and_units(tmp_path, model, einstein):
         assert f.animation[jaw] == pytest.approx(face.result.parameters.a[jaw] + k * JAW_STEP, abs=1e-9)
         assert f.time_s == pytest.approx(k / 10) and f.label == f"frame {k}"
         assert f.e_flip == face.result.diagnostics.e_flip
+        assert f.undetermined == face.result.parameters.undetermined and "SU1" in f.undetermined  # from _se
     # frame 0 is the fit's head pose: its projection is the pose camera's, less the principal
     # point (no video, so no image size: the page frames the mesh itself)
     v = model.deform(face.result.parameters.s, face.result.parameters.a)

@@ -199,8 +199,8 @@ class FitOptions:
         if self.camera is not None:
             _check_choice(self.camera, CAMERA_KINDS, "camera")
         if m.procedure == "linear" and self.camera not in (None, m.camera):
-            raise InputError(f"method {m.name} has its own (linear orthographic) camera; "
-                             "camera does not apply", param="camera")
+            raise InputError(f"camera does not apply to method {m.name}: it has its own (linear "
+                             "orthographic) camera", param="camera")
         lam = _number(self.lambda_t, "lambda_t")
         lc = check_lambda_c(self.lambda_c)
         _check_choice(self.contour, CONTOUR_MODES, "contour")

@@ -231,7 +231,7 @@ def track_video(
             if out is not None:
                 out.fset.discard()
             raise
-        loop.warn_unsettled(interrupted)
+        loop.warn_unsettled(interrupted, video)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
                  "openface_columns": loop.openface_columns}
@@ -359,12 +359,12 @@ class _FrameLoop:
         """The frames with a face the shape is fixed from (None: not shared)."""
         return self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
 
-    def warn_unsettled(self, interrupted: int | None) -> None:
+    def warn_unsettled(self, interrupted: int | None, video: Path) -> None:
         """A warning when a run asked for a joint shape (``identity`` "joint" or "auto") went to its end
         without fixing it (too few frames with a face)."""
         pool = self._pool()
         if pool is not None and self.identity is not None and self.fixed_shape is None and interrupted is None:
-            warnings.warn(f"the shape was never fixed: {len(self.shapes)} frames with a face, {pool} needed; "
+            warnings.warn(f"{video}: the shape was never fixed: {len(self.shapes)} frames with a face, {pool} needed; "
                           "each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:

@@ -19,6 +19,7 @@ from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotati
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
 from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name
+from candidefit.photo.rows import se_columns
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
@@ -217,6 +218,7 @@ def _column_indices(header: Sequence[str], model: CandideModel, path: Path) -> d
     cols = {key: where[names[long]] for key, long in _TRACK_COLUMNS.items()}
     cols.update({f"s{k}": where[names[f"shape:{n}"]] for k, n in enumerate(model.shape_unit_names)})
     cols.update({f"a{k}": where[names[f"animation:{n}"]] for k, n in enumerate(model.animation_unit_names)})
+    cols.update({f"se{k}": where[c] for k, c in enumerate(se_columns(model)) if c in where})  # older: none
     return cols
 
 
@@ -265,7 +267,8 @@ def _track_projection(rotation: np.ndarray, t: np.ndarray, focal: float,
 def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideModel,
                  image_size: tuple[int, int] | None, index: int, image: int | None = None) -> ViewFrame:
     def value(key: str) -> float | None:
-        return _finite(row[cols[key]]) if cols[key] < len(row) else None
+        k = cols.get(key)
+        return _finite(row[k]) if k is not None and k < len(row) else None
 
     frame = value("frame")
     label = f"frame {int(frame)}" if frame is not None else f"row {index + 1}"
@@ -280,7 +283,19 @@ def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideMode
     return ViewFrame(s, a, projection, np.asarray(rotation, dtype=float),
                      (pose[0], pose[1], pose[2]) if posed else None,
                      int(e_flip) if found and e_flip is not None else None,
-                     value("error_px") if found else None, value("time_s"), label, image)
+                     value("error_px") if found else None, value("time_s"), label, image,
+                     _undetermined_of_row(value, model) if found else ())
+
+
+def _undetermined_of_row(value: Any, model: CandideModel) -> tuple[str, ...]:
+    """The short ids of the units whose ``_se`` cell exceeds their typical range (the fit's rule,
+    :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
+    from candidefit.fit.uncertainty import typical_ranges, undetermined
+
+    n = model.n_shape_units + model.n_animation_units
+    se = np.array([v if (v := value(f"se{k}")) is not None else np.nan for k in range(n)])
+    ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
+    return tuple(ids[i] for i in undetermined(se, typical_ranges(model)))
 
 
 def _csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
