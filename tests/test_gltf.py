@@ -295,9 +295,9 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert c.frame_weights[3][1] > c.frame_weights[0][1]  # the jaw opens
     # the short CSV reads back to the rows (long names), and they give the same .glb
     back = read_track_table(out / "clip_track.csv", model)
-    assert len(back) == 5 and list(back[0]) == long_columns(model)
-    for got, want in zip(back, res.rows, strict=True):  # the reader reads the table's own columns (not _se)
-        assert list(got) == long_columns(model)
+    assert len(back) == 5 and list(back[0]) == list(res.rows[0])  # the long columns, the _se and the warnings
+    for got, want in zip(back, res.rows, strict=True):
+        assert list(got) == list(want)
         for key, v in ((k, want[k]) for k in got):
             assert got[key] == v or (v != v and got[key] != got[key]), key  # NaN == NaN here
     assert track_glb_bytes(model, back, res.shape) == (out / "clip_track.glb").read_bytes()

@@ -48,7 +48,12 @@ def test_an_older_short_table_with_pose_r_names_still_reads(model, given, tmp_pa
     path.write_text(",".join(header) + "\n" + ",".join(cells) + "\n", encoding="utf-8")
     back = read_track_table(path, model)
     assert back[0]["pitch_deg"] == pytest.approx(row["pitch_deg"]) and back[0]["tz"] == pytest.approx(row["tz"])
-    assert list(back[0]) == long_columns(model) and len(short_columns(model)) == len(long_columns(model))
+    n = len(long_columns(model))
+    assert list(back[0])[:n] == long_columns(model) and len(short_columns(model)) == n
+    # the standard errors and the warnings read back too
+    assert list(back[0])[n:] == [c for c in row if c.endswith("_se")] + ["warnings"]
+    assert back[0]["warnings"] == row["warnings"]
+    assert back[0]["AUV11_se"] == pytest.approx(row["AUV11_se"])
 
 
 def test_track_json_names_the_shared_shape(model, given):

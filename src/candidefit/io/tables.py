@@ -147,6 +147,8 @@ _INT_COLUMNS = ("frame",)
 
 def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
     """A cell of a track table as :func:`candidefit.photo.rows.frame_row` made it."""
+    if column == "warnings":
+        return text
     try:
         if column in _BOOL_COLUMNS:
             if column == "detected" and text in ("1", "0"):  # as older tables wrote it
@@ -166,8 +168,8 @@ def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
 
 def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
     """Read a track table CSV (long or short names) back into rows keyed by the long names, valued as
-    :func:`candidefit.photo.rows.frame_row` makes them; InputError naming the file (and line) for
-    anything malformed or of another model."""
+    :func:`candidefit.photo.rows.frame_row` makes them (the ``_se`` and ``warnings`` columns where the
+    table has them); InputError naming the file (and line) for anything malformed or of another model."""
     path = Path(path)
     data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")
     try:
@@ -181,7 +183,7 @@ def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, An
     header = current_header(header)
     naming = check_columns(header, model, path)
     long_of = {short: long for long, short in short_column_names(model).items()} if naming == "short" else None
-    columns = long_columns(model)
+    columns = long_columns(model) + [c for c in header if c.endswith("_se") or c == "warnings"]  # newer tables
     known = set(columns)
     rows: list[dict[str, Any]] = []
     for line, cells in enumerate(reader, start=2):
