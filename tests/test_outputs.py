@@ -11,8 +11,10 @@ import fcntl
 import hashlib
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 import zlib
 from dataclasses import replace
 from pathlib import Path
@@ -162,6 +164,24 @@ def test_stale_temp_files_of_ended_runs_are_removed(tmp_path):
     check_output_dir(tmp_path)
     assert sorted(os.listdir(tmp_path)) == sorted([alive.name, other.name])
     assert remove_stale_temp_files(tmp_path) == []
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="zombies are seen in Linux's /proc")
+def test_a_killed_runs_temp_file_goes_while_its_process_is_still_a_zombie(tmp_path):
+    """A run started right after a SIGKILLed one whose parent has not reaped it yet (a new user's
+    finding: its .candidefit-tmp-PID-*.mp4 stayed until a later run)."""
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        p.send_signal(signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] != "Z":
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        stale = tmp_path / f"{TMP_PREFIX}{p.pid}-abcd.mp4"
+        stale.write_bytes(b"x")
+        assert remove_stale_temp_files(tmp_path) == [stale] and not stale.exists()
+    finally:
+        p.wait()
 
 
 def test_concurrent_commits_never_mix(tmp_path):
