@@ -264,8 +264,9 @@ def _track_projection(rotation: np.ndarray, t: np.ndarray, focal: float,
     return K @ np.hstack([rotation, t.reshape(3, 1)])
 
 
-def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideModel,
+def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideModel, ranges: np.ndarray,
                  image_size: tuple[int, int] | None, index: int, image: int | None = None) -> ViewFrame:
+    """One table row as a frame; ``ranges`` the units' typical ranges (:func:`_undetermined_of_row`)."""
     def value(key: str) -> float | None:
         k = cols.get(key)
         return _finite(row[k]) if k is not None and k < len(row) else None
@@ -284,18 +285,18 @@ def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideMode
                      (pose[0], pose[1], pose[2]) if posed else None,
                      int(e_flip) if found and e_flip is not None else None,
                      value("error_px") if found else None, value("time_s"), label, image,
-                     _undetermined_of_row(value, model) if found else ())
+                     _undetermined_of_row(value, model, ranges) if found else ())
 
 
-def _undetermined_of_row(value: Any, model: CandideModel) -> tuple[str, ...]:
-    """The short ids of the units whose ``_se`` cell exceeds their typical range (the fit's rule,
-    :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
-    from candidefit.fit.uncertainty import typical_ranges, undetermined
+def _undetermined_of_row(value: Any, model: CandideModel, ranges: np.ndarray) -> tuple[str, ...]:
+    """The short ids of the units whose ``_se`` cell exceeds their typical range ``ranges`` (the
+    fit's rule, :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
+    from candidefit.fit.uncertainty import undetermined
 
     n = model.n_shape_units + model.n_animation_units
     se = np.array([v if (v := value(f"se{k}")) is not None else np.nan for k in range(n)])
     ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
-    return tuple(ids[i] for i in undetermined(se, typical_ranges(model)))
+    return tuple(ids[i] for i in undetermined(se, ranges))
 
 
 def _csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
@@ -361,7 +362,11 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     bg = images.first if images is not None else loaded
     notes.extend(() if images is None else images.notes)
     image_size = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
-    frames = tuple(_track_frame(r, cols, model, image_size, k, None if images is None else image_of_row(images, n))
+    from candidefit.fit.uncertainty import typical_ranges
+
+    ranges = typical_ranges(model)  # once per table, not per row
+    frames = tuple(_track_frame(r, cols, model, ranges, image_size, k,
+                                None if images is None else image_of_row(images, n))
                    for k, ((_, r), n) in enumerate(zip(body, numbers, strict=True)))
     if all(f.projection is None for f in frames):
         notes.append(f"none of the {len(frames)} rows has a face with a head pose: no mesh over the video")
