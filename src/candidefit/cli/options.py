@@ -20,7 +20,7 @@ from candidefit.errors import InputError
 
 __all__ = ["Fitting", "Detection", "shared_options", "MaxPixelsOpt", "AllFacesOpt", "ImageSizeOpt", "SchemeOpt",
            "ProgressOpt", "MaxFramesOpt", "SeedOpt", "LambdaCOpt", "max_pixels_limit", "check_image_size",
-           "given_flags", "ignored", "check_extras", "check_scheme"]
+           "given_flags", "ignored", "check_gltf", "check_scheme"]
 
 
 @dataclass(frozen=True)
@@ -191,19 +191,16 @@ def max_pixels_limit(value: int | None) -> int:
     return value
 
 
-def check_extras(**flags: bool) -> None:
-    """Refuse, before any work, a flag given (``gltf=True``: ``--gltf``) whose extra is not
-    installed: one line naming the flag and the extra."""
-    import importlib
+def check_gltf(gltf: bool) -> None:
+    """Refuse ``--gltf``, before any work, when pygltflib is not installed: one line naming the flag
+    and the extra (:mod:`candidefit.io.gltf`'s own import and hint)."""
+    from candidefit.io import gltf as glb
 
-    needs = {"gltf": ("pygltflib", "gltf")}  # flag: the module, the extra that installs it
-    for flag in (f for f, given in flags.items() if given):
-        module, extra = needs[flag]
+    if gltf:
         try:
-            importlib.import_module(module)
-        except ImportError:
-            raise InputError(f"--{flag} needs {module}, which is not installed: pip install "
-                             f"'candidefit[{extra}]'") from None
+            glb._pygltflib()
+        except InputError:
+            raise InputError(f"--gltf needs pygltflib, which is not installed: {glb.INSTALL_HINT}") from None
 
 
 def check_image_size(image_size: tuple[int, int] | None) -> None:

@@ -42,7 +42,7 @@ from candidefit.cli.options import (
     MaxPixelsOpt,
     ProgressOpt,
     SchemeOpt,
-    check_extras,
+    check_gltf,
     check_image_size,
     check_scheme,
     max_pixels_limit,
@@ -166,7 +166,7 @@ def fit(
     from candidefit.photo.pipeline import FaceSearch
 
     _check_mesh_frame(mesh_frame)
-    check_extras(gltf=gltf)
+    check_gltf(gltf)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
         check_same_person(all_faces, landmarks)
@@ -353,7 +353,7 @@ def track(
     from candidefit.photo.tracking import TrackOptions
 
     _check_track_options(columns, smooth, settle_frames)
-    check_extras(gltf=gltf)
+    check_gltf(gltf)
     options = fitting.options()
     m = load_model(model)
     held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
