@@ -308,6 +308,9 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
         read_image(bomb)  # refused from the header: decoding would say "not an image"
     with pytest.raises(InputError, match="not an image file"):
         read_image(bomb, max_pixels=0)  # no limit: OpenCV tries and finds the data broken
+    bomb.write_bytes(_png_header_only(60000, 60000))  # beyond Pillow's own bomb check: its count
+    with pytest.raises(InputError, match=r"refuses this image of 3600.0 MP"):
+        read_image(bomb)
     h, w = read_image(small_photo).shape[:2]
     with pytest.raises(InputError, match=f"{w} x {h}"):
         read_image(small_photo, max_pixels=w * h - 1)

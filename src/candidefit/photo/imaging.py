@@ -144,9 +144,9 @@ def c_stderr_silenced() -> Iterator[None]:
         os.close(saved)
 
 
-def image_header_size(data: bytes) -> tuple[float, int] | None:
-    """``(width, height)`` of an encoded image from its header (Pillow), before decoding; None when
-    Pillow is missing or does not know the format; ``(inf, 1)`` beyond Pillow's bomb check.
+def image_header_size(data: bytes) -> tuple[int, int] | int | None:
+    """``(width, height)`` of an encoded image from its header (Pillow), before decoding; the pixel
+    count alone beyond Pillow's bomb check; None when Pillow is missing or does not know the format.
     """
     try:
         from PIL import Image
@@ -159,16 +159,17 @@ def image_header_size(data: bytes) -> tuple[float, int] | None:
             warnings.simplefilter("ignore")  # DecompressionBombWarning: we judge the size ourselves
             with Image.open(io.BytesIO(data)) as im:
                 return int(im.size[0]), int(im.size[1])
-    except Image.DecompressionBombError:
-        return (math.inf, 1)
+    except Image.DecompressionBombError as e:  # "Image size (N pixels) exceeds limit of ..."
+        found = re.search(r"\((\d+) pixels\)", str(e))
+        return int(found.group(1)) if found else 2 * int(Image.MAX_IMAGE_PIXELS or 0) + 1
     except Exception:  # noqa: BLE001 - unknown or corrupt header: OpenCV decides
         return None
 
 
-def _check_pixels(size: tuple, max_pixels: int | None, path) -> None:
-    w, h = size
-    if max_pixels and w * h > max_pixels:
-        dims = f"{w} x {h} = {w * h / 1e6:.1f} MP" if math.isfinite(w) else "more than 178 MP"
+def _check_pixels(size: tuple[int, int] | int, max_pixels: int | None, path) -> None:
+    pixels = size if isinstance(size, int) else size[0] * size[1]
+    if max_pixels and pixels > max_pixels:
+        dims = f"{pixels / 1e6:.1f} MP" if isinstance(size, int) else f"{size[0]} x {size[1]} = {pixels / 1e6:.1f} MP"
         raise InputError(f"max_pixels {max_pixels} refuses this image of {dims} (downscale it, or raise the "
                          "limit; 0 = no limit)", path=path, param="max_pixels")
 
