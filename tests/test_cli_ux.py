@@ -291,6 +291,8 @@ def test_subsets_json_lists_the_estimable_units_beside_their_counts(model, capsy
     assert d["estimable_shape_units"] == len(d["estimable_shape_unit_names"]) == 13
     names = set(d["estimable_animation_unit_names"]) | set(d["non_estimable_animation_units"])
     assert names == set(model.animation_unit_names)
+    brows = d["confounded_shape_units"]["Eyebrows vertical position"]
+    assert brows["everywhere"] and [u[:5] for u in brows["animation_units"]] == [f"FAP{k}" for k in range(31, 37)]
 
 
 def test_info_lists_the_animation_units_by_name(model, capsys, monkeypatch):

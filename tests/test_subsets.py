@@ -6,6 +6,7 @@ import pytest
 from candidefit.errors import InputError
 from candidefit.fit.schemes import get_scheme
 from candidefit.fit.subsets import (
+    confounded_shape_units,
     correlation_matrix,
     correlation_subsets,
     estimable_columns,
@@ -138,3 +139,19 @@ def test_lambda_c_bounds_are_accepted():
     from candidefit.fit.subsets import check_lambda_c
 
     assert check_lambda_c(1) == 1.0 and check_lambda_c(1e-9) == 1e-9
+
+
+def test_confounded_shape_units_are_exact_combinations(model):
+    """CANDIDE-3's "Eyebrows vertical position" is 0.1 x (FAP31 + ... + FAP36) on every vertex and
+    "Nose, pointing up" 0.05 x FAP63: the pursuit finds exactly those animation units."""
+    names = model.animation_unit_names
+    everywhere = confounded_shape_units(model.S, model.A)
+    assert {model.shape_unit_names[j]: [names[i][:5] for i in ii] for j, ii in everywhere.items()} == {
+        "Eyebrows vertical position": ["FAP31", "FAP32", "FAP33", "FAP34", "FAP35", "FAP36"],
+        "Nose, pointing up": ["FAP63"]}
+    for j, ii in everywhere.items():
+        x = np.linalg.lstsq(model.A[:, ii], model.S[:, j], rcond=None)[0]
+        assert np.allclose(model.A[:, ii] @ x, model.S[:, j], atol=1e-12)
+    ibug = get_scheme("ibug68", model)
+    on_rows = confounded_shape_units(ibug.pair_rows(model.S), ibug.pair_rows(model.A))
+    assert set(everywhere) < set(on_rows)  # the landmarks' rows confound more (eyes height, mouth position)

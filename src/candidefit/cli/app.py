@@ -109,7 +109,8 @@ def subsets(
                            # the names beside the counts above (kept as counts for existing readers)
                            "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
                            "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
-                           "animation_subsets": a.subset_names(), "shape_subsets": s.subset_names()}
+                           "animation_subsets": a.subset_names(), "shape_subsets": s.subset_names(),
+                           "confounded_shape_units": _confounded(m, chosen)}
     if json_out:
         _print_json(out)
         return
@@ -124,6 +125,19 @@ def subsets(
     for label, subs in (("shape", out["shape_subsets"]), ("animation", out["animation_subsets"])):
         for k, U in enumerate(subs):
             typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
+    for name, c in out["confounded_shape_units"].items():
+        why = "the same deformation on every vertex" if c["everywhere"] else "the same on these rows only"
+        typer.echo(f"confounded: shape unit {name} = a combination of {'; '.join(c['animation_units'])} ({why})")
+
+
+def _confounded(m, scheme) -> dict[str, dict]:
+    """The shape units that are combinations of animation units on the scheme's rows (and on all)."""
+    from candidefit.fit.subsets import confounded_shape_units
+
+    everywhere = confounded_shape_units(m.S, m.A)
+    return {m.shape_unit_names[j]: {"animation_units": [m.animation_unit_names[i] for i in ii],
+                                    "everywhere": j in everywhere}
+            for j, ii in confounded_shape_units(scheme.pair_rows(m.S), scheme.pair_rows(m.A)).items()}
 
 
 def _register_commands() -> None:

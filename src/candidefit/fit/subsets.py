@@ -24,6 +24,7 @@ __all__ = [
     "correlation_matrix",
     "correlation_subsets",
     "split_parameters",
+    "confounded_shape_units",
 ]
 
 #: Default correlation threshold λ_c (see docs/evaluation.md for the sweep that chose it).
@@ -161,3 +162,26 @@ def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAM
     subsets = tuple(tuple(int(est[i]) for i in U) for U in local)
     non = tuple(int(i) for i in range(M.shape[1]) if i not in set(est.tolist()))
     return SubsetSplit(tuple(names), tuple(int(i) for i in est), non, subsets, C, lambda_c, restricted)
+
+
+def confounded_shape_units(S_I: np.ndarray, A_I: np.ndarray, rtol: float = 1e-9) -> dict[int, list[int]]:
+    """Shape columns of ``S_I`` that are exact combinations of columns of ``A_I`` on these rows.
+
+    A fit cannot tell such a shape unit from those animation units by these rows alone. Maps each
+    shape column to the animation columns of a sparse combination (orthogonal matching pursuit).
+
+    >>> A = np.eye(3); S = np.array([[0.1], [0.1], [0.0]])
+    >>> confounded_shape_units(S, A)
+    {0: [0, 1]}
+    """
+    out = {}
+    for j in estimable_columns(S_I):
+        s, chosen = S_I[:, j], list[int]()
+        r = s
+        while np.linalg.norm(r) > rtol * np.linalg.norm(s) and len(chosen) < A_I.shape[1]:
+            chosen.append(int(np.argmax(np.abs(A_I.T @ r))))
+            x = np.linalg.lstsq(A_I[:, chosen], s, rcond=None)[0]
+            r = s - A_I[:, chosen] @ x
+        if np.linalg.norm(r) <= rtol * np.linalg.norm(s):
+            out[int(j)] = sorted(chosen)
+    return out
