@@ -184,6 +184,28 @@ def test_a_killed_runs_temp_file_goes_while_its_process_is_still_a_zombie(tmp_pa
         p.wait()
 
 
+def test_a_commit_that_fails_halfway_leaves_the_previous_set(tmp_path):
+    """A file of the set that cannot be renamed (a folder now stands at its name): the error names it,
+    and the previous manifest and files are back as they were, no temporary file left."""
+    def commit(tag: bytes):
+        with FileSet(tmp_path, "x.json") as fs:
+            for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
+                fs.temp(name).write_bytes(tag + name.encode())
+            return fs.commit({"outputs": {"files": fs.listing()}, "writer": tag.decode()})
+
+    commit(b"A")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    (tmp_path / "x_b.bin").unlink()
+    (tmp_path / "x_b.bin").mkdir()
+    del before["x_b.bin"]
+    with pytest.raises(InputError, match=r"x_b\.bin: cannot write: Is a directory"):
+        commit(b"B")
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    assert after == before and json.loads(after["x.json"])["writer"] == "A"
+    (tmp_path / "x_b.bin").rmdir()
+    assert json.loads(commit(b"C").read_text())["writer"] == "C" and (tmp_path / "x_a.bin").read_bytes() == b"Cx_a.bin"
+
+
 def test_concurrent_commits_never_mix(tmp_path):
     """Two processes commit the set ``x`` 40 times each; a reader holding a shared flock of
     the folder (the documented way to read a snapshot) always finds the manifest's files as

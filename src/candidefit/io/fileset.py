@@ -144,18 +144,38 @@ class FileSet:
             old_manifests = [self.manifest, *self.previous]
             stale = [n for m in old_manifests for n in listed_files(self.folder / m)
                      if n not in new and self.owned(n) and os.sep not in n]
-            try:
-                _unlink(target)  # from here until the rename below the input has no manifest
-                for name, tmp in self._temps.items():
-                    if name != self.manifest:
-                        os.replace(tmp, self.folder / name)
-                os.replace(tmp_manifest, target)  # the commit
-            except OSError as exc:
-                raise cannot_write(target, exc) from None
+            backups = self._swap_in()
             self._temps = {}
             self.committed = True
-            for m in self.previous:
-                _unlink(self.folder / m)
+            for path in [*backups.values(), *(self.folder / m for m in self.previous)]:
+                _unlink(path)
             for name in stale:
                 _unlink(self.folder / name)
         return target
+
+    def _swap_in(self) -> dict[str, Path]:
+        """Rename the files onto their names, the manifest first aside and last in (the commit); the
+        previous files moved aside (returned by name). On a failure everything is put back and
+        InputError names the file that could not be written."""
+        order = [self.manifest, *(n for n in self._temps if n != self.manifest)]
+        backups: dict[str, Path] = {}
+        done: list[str] = []
+        name = self.manifest
+        try:
+            for name in order:  # aside: the old manifest first (the input then has none), then each file
+                dest = self.folder / name
+                if dest.is_dir() or (dest.exists() and not dest.is_file()):
+                    raise IsADirectoryError(21, "Is a directory" if dest.is_dir() else "not a regular file")
+                if dest.exists():
+                    backups[name] = temp_path(self.folder, dest.suffix)
+                    os.replace(dest, backups[name])
+            for name in order[1:] + order[:1]:  # in: the files, then the manifest (the commit)
+                os.replace(self._temps[name], self.folder / name)
+                done.append(name)
+        except OSError as exc:
+            for put in done:
+                _unlink(self.folder / put)
+            for old, backup in backups.items():
+                os.replace(backup, self.folder / old)
+            raise cannot_write(self.folder / name, exc) from None
+        return backups
