@@ -160,6 +160,11 @@ def test_settle_frames_message_and_flag(tmp_path):
         candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path, track=TrackOptions(settle_frames=0))
     assert exc.value.param == "settle_frames" and exc.value.message == "settle_frames must be at least 1, got 0"
     assert cli_message(exc.value) == "--settle-frames must be at least 1, got 0"
+    for bad in (0, -3):  # 0 and negative frames wrote an empty "complete" track
+        with pytest.raises(InputError) as exc:
+            candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path,
+                                                  track=TrackOptions(max_frames=bad))
+        assert exc.value.param == "max_frames" and not list(tmp_path.iterdir())
 
 
 def test_detector_messages_speak_python():

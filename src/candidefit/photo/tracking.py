@@ -83,9 +83,12 @@ class TrackOptions:
     identity: Any = None
 
     def checked(self) -> TrackOptions:
-        """These options; InputError naming a bad ``settle_frames`` or ``columns``."""
+        """These options; InputError naming a bad ``settle_frames``, ``max_frames`` or ``columns``."""
         if self.settle_frames < 1:
             raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(f"max_frames must be at least 1 (None: every frame), got {self.max_frames}",
+                             param="max_frames")
         if self.columns not in TABLE_NAMINGS:
             raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {self.columns!r}",
                              param="columns")
