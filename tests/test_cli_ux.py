@@ -375,6 +375,22 @@ def test_demo_table_shows_the_faces_fitted_of_those_found(small_photo, tmp_path,
     assert f" 1 of {n} " in row
 
 
+def test_no_face_hints_name_only_the_settings_not_tried(tmp_path, capsys):
+    """A photo smaller than dlib's CNN filters is "no face found", not dlib's internal error; the
+    hint suggests only what was not given."""
+    pytest.importorskip("dlib")
+    import numpy as np
+
+    from candidefit.photo.imaging import encode_image
+
+    tiny = tmp_path / "tiny.png"
+    tiny.write_bytes(encode_image(np.zeros((5, 5, 3), np.uint8), ".png"))
+    for flags, hint in (([], " (try --upsample 2 or --cnn)"), (["--cnn"], " (try --upsample 2)"),
+                        (["--upsample", 1, "--cnn"], "")):
+        code, out, err = _run(capsys, ["fit", tiny, *flags])
+        assert code == 2 and err == f"candidefit: error: {tiny}: no face found{hint}\n"
+
+
 def test_demo_errors_say_what_is_wrong(small_photo, tmp_path, capsys):
     folder = tmp_path / "imgs"
     folder.mkdir()

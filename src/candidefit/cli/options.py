@@ -96,6 +96,11 @@ class Detection:
         nothing uses: ``why``."""
         ignored([*given_flags(self), *also], why)
 
+    def no_face_hint(self) -> str:
+        """What to try when no face is found, of the dlib settings not given yet (MediaPipe has none)."""
+        tries = [t for t, given in (("--upsample 2", self.upsample is not None), ("--cnn", self.cnn)) if not given]
+        return f" (try {' or '.join(tries)})" if self.detector_name == "dlib" and tries else ""
+
     def used(self) -> dict:
         """The ``detector`` and ``scheme`` keys of every entry of a detected input."""
         from candidefit.photo.detectors import detector_scheme

@@ -57,10 +57,6 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-#: What to try when a detector finds no face, by --detector (MediaPipe has no such settings).
-_NO_FACE_HINTS = {"dlib": " (try --upsample 2 or --cnn)"}
-
-
 def _check_faces(source, faces) -> None:
     """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
     input (:class:`FitError`, nothing written) if a face's result is not finite."""
@@ -258,6 +254,7 @@ class _PhotoJob(_Tally):
         super().__init__()
         self.detector = detection.detector() if detect else None
         self.detector_name, self.used = detection.detector_name, detection.used() if detect else {}
+        self.no_face_hint = detection.no_face_hint()
         self.out_dir, self.text, self.write_kw = out_dir, text, write_kw
         self.fitted: list = []  # (source, ImageFit) of each photo done
 
@@ -274,7 +271,7 @@ class _PhotoJob(_Tally):
                 warning_line(f"{sources[k]}: {notes[k]['notes'][0]}")
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
-                raise InputError(f"no face found{low}{_NO_FACE_HINTS.get(self.detector_name, '')}", inputs[k])
+                raise InputError(f"no face found{low}{self.no_face_hint}", inputs[k])
             _check_faces(sources[k], res.faces)
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:

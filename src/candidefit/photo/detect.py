@@ -354,7 +354,12 @@ class DlibDetector:
     def _scan(self, rgb: np.ndarray, level: int) -> tuple[np.ndarray, np.ndarray]:
         """Face boxes (K, 4) as (left, top, right, bottom) and scores (K,) of one scan."""
         if self.cnn:
-            found = self._face_detector(rgb, level)
+            try:
+                found = self._face_detector(rgb, level)
+            except RuntimeError as exc:  # an image smaller than the CNN's filters holds no face
+                if "Filter windows must be small enough" not in str(exc):
+                    raise
+                found = []
             rects = [d.rect for d in found]
             scores = np.array([d.confidence for d in found], dtype=float)
             keep = scores > self.adjust_threshold
