@@ -133,6 +133,8 @@ def test_fit_landmark_only_form(shared_dir, tmp_path):
     ref = read_landmarks(pts)
     assert face["reprojection_rmse_px"] / inter_ocular_distance(ref) < 0.05
     assert list(tmp_path.iterdir()) == []  # nothing written without -o
+    r = Run(["fit", shared_dir / "images" / "einstein.jpg", "--landmarks", pts, "--method", "A6-WP"])
+    assert r.code == 0 and list(tmp_path.iterdir()) == []  # nor by the IMAGE --landmarks spelling
 
 
 def test_fit_landmarks_with_image_writes_overlay(shared_dir, tmp_path):

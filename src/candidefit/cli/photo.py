@@ -171,8 +171,8 @@ def fit(
     m = load_model(model)
     check_scheme(scheme, m)
     _warn_ignored(detection, landmarks, scheme, all_faces)
-    out_dir = _fit_output_dir(output, images, image, "--gltf" if gltf else "--openface" if openface else None)
     detect = landmarks is None
+    out_dir = _fit_output_dir(output, detect, "--gltf" if gltf else "--openface" if openface else None)
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
                     openface=openface)
     inputs: list = images if images else [None]
@@ -231,13 +231,13 @@ def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
 
 
-def _fit_output_dir(output: Path | None, images: list[Path], image: Path | None, needs: str | None) -> Path | None:
+def _fit_output_dir(output: Path | None, detect: bool, needs: str | None) -> Path | None:
     """The folder ``fit`` writes into, checked (an unwritable folder: one line, nothing done, exit
-    2): ``-o``, else the current folder for IMAGE arguments, else none (nothing written; refused
-    with the flag ``needs`` that writes files)."""
+    2): ``-o``, else the current folder for detected photos, else none (``--landmarks``: nothing
+    written; refused with the flag ``needs`` that writes files)."""
     from candidefit.photo.outputs import check_output_dir
 
-    out_dir = output if output is not None else (Path(".") if (images and image is None) else None)
+    out_dir = output if output is not None else (Path(".") if detect else None)
     if needs is not None and out_dir is None:
         what = "NAME_face{k}.morph.glb" if needs == "--gltf" else "NAME.openface.csv"
         raise InputError(f"{needs} writes {what}: give the folder with -o DIR")
