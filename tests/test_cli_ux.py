@@ -202,6 +202,9 @@ def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys)
     assert (code, out) == (2, "") and err.splitlines() == [
         "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
         "set is now a subcommand: 'candidefit evaluate --help')"]
+    code, out, err = _run(capsys, ["evaluate", "muc"])  # a mistyped subcommand is not the old spelling
+    assert (code, out) == (2, "") and err.splitlines() == [
+        "candidefit: error: No such command 'muc'. Did you mean 'muct'? (see 'candidefit evaluate --help')"]
     code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
     assert code == 2 and list(json.loads(out)) == ["error"]  # --json: the error as its one object
     assert err.splitlines()[0] == "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'"

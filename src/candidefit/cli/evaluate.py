@@ -44,10 +44,10 @@ def _old_spelling(args: list[str], commands: set[str]) -> tuple[list[str], str] 
 
     >>> _old_spelling(["--data", "muct", "--json"], {"muct", "prior", "synthetic"})
     (['muct', '--json'], "'evaluate --data muct' is now 'evaluate muct'")
-    >>> _old_spelling(["muct", "--json"], {"muct"}) is None
+    >>> _old_spelling(["muct", "--json"], {"muct"}) is None  # so is a mistyped one ("muc")
     True
     """
-    if not args or args[0] in commands or args[0] == "--help":
+    if not args or not args[0].startswith("-") or args[0] == "--help":
         return None
     rest, data, prior, it = [], None, False, iter(args)
     for a in it:
