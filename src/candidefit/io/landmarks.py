@@ -12,6 +12,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.util.atomic import write_file
+from candidefit.util.files import check_regular_file
 from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _number, _read_text, _show
 
 __all__ = ["read_landmarks", "write_pts", "format_pts", "inter_ocular_distance"]
@@ -234,7 +235,7 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     >>> read_landmarks(p).tolist()
     [[1.0, 2.0], [3.0, 4.0]]
     """
-    path = Path(path)
+    path = check_regular_file(path, None, "landmark")  # a folder or a missing file before its suffix
     ext = path.suffix.lower()
     if ext not in _READERS:
         raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
