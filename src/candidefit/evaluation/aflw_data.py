@@ -12,8 +12,6 @@ and compared as matrices (:func:`geodesic_deg`), never as Euler triples of diffe
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -24,8 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
-from candidefit.evaluation.muct_data import SkippedRow
-from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
+from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, skip_row
 
 __all__ = [
     "AFLW_SETS",
@@ -167,95 +164,42 @@ class AflwData:
     rows: dict[str, int]
 
 
-def _csv_rows(path: Path, required: Sequence[str], what: str):
-    """``(header columns, iterator of (line, cells))`` of a CSV file whose header has ``required``.
-
-    Raises
-    ------
-    InputError
-        Naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or a
-        required column missing.
-    """
-    data = read_regular_file(path, LANDMARK_MAX_BYTES, what)
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"not a UTF-8 text {what} file (binary?)", path, data.count(b"\n", 0, exc.start) + 1) from None
-    rows = csv.reader(io.StringIO(text))
-    try:
-        header = [c.strip().lower() for c in next(rows)]
-    except (StopIteration, csv.Error):
-        raise InputError(f"empty {what} file", path, 1) from None
-    col = {c: i for i, c in enumerate(header)}
-    missing = [c for c in required if c not in col]
-    if missing:
-        raise InputError(f"the header lacks the column(s) {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}",
-                         path, 1)
-
-    def lines():
-        while True:
-            try:
-                cells = next(rows)
-            except StopIteration:
-                return
-            except csv.Error as exc:
-                yield rows.line_num, exc
-                continue
-            if cells and any(c.strip() for c in cells):
-                yield rows.line_num, (cells if len(cells) == len(header) else
-                                      ValueError(f"{len(cells)} columns, the header has {len(header)}"))
-    return col, lines()
-
-
-def _number(cells, col, name) -> float:
-    tok = cells[col[name]].strip()
-    try:
-        x = float(tok)
-    except ValueError:
-        raise ValueError(f"{name} {tok!r} is not a number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} {tok!r} is not finite")
-    return x
-
-
 def _pose_row(cells, col, line) -> AflwPose:
-    index = _number(cells, col, "index")
-    flag = _number(cells, col, "in_eval_range_99")
+    index = number(cells, col, "index")
+    flag = number(cells, col, "in_eval_range_99")
     if index != int(index) or flag not in (0.0, 1.0):
         raise ValueError("index must be a whole number and in_eval_range_99 0 or 1")
-    yaw, pitch, roll = (_number(cells, col, f"{a}_deg") for a in ("yaw", "pitch", "roll"))
+    yaw, pitch, roll = (number(cells, col, f"{a}_deg") for a in ("yaw", "pitch", "roll"))
     name = cells[col["image_name"]].strip() if "image_name" in col else ""
     return AflwPose(cells[col["id"]].strip(), int(index), name, yaw, pitch, roll, cells[col["source"]].strip(),
                     flag == 1.0, line)
 
 
 def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
-    w, h = _number(cells, col, "width"), _number(cells, col, "height")
+    w, h = number(cells, col, "width"), number(cells, col, "height")
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
-    pts = np.array([_number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
+    pts = np.array([number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
     return pts, (int(w), int(h))
 
 
 def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> tuple[dict, int]:
     """``{id: parse(cells, col, line)}`` of a file's good rows (a bad or repeated row: skipped,
     one warning line) and the number of rows."""
-    col, lines = _csv_rows(path, required, what)
+    col, lines = csv_rows(path, required, what)
     out: dict = {}
     n = 0
-    for line, cells in lines:
+    for line, cells, error in lines:
         n += 1
-        name = cells[col["id"]].strip() if isinstance(cells, list) else None
+        name = cells[col["id"]].strip() if cells is not None and error is None else None
         try:
-            if isinstance(cells, Exception):
-                raise ValueError(str(cells))
+            if cells is None or error is not None:
+                raise ValueError(error)
             if name in out:
                 raise ValueError("the id was already given")
             out[name] = parse(cells, col, line)
         except ValueError as exc:
-            s = SkippedRow(str(path), line, name, str(exc))
-            skipped.append(s)
-            warn(str(s))
+            skip_row(skipped, warn, path, line, name, str(exc))
     return out, n
 
 
@@ -301,9 +245,7 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in sets if pid not in marks[s]]
         if lacking:
-            row = SkippedRow(str(folder / POSE_FILE), pose.line, pid, f"no landmarks in {LANDMARK_FILES[lacking[0]]}")
-            skipped.append(row)
-            warn(str(row))
+            skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, f"no landmarks in {LANDMARK_FILES[lacking[0]]}")
             continue
         faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in sets}, marks[sets[0]][pid][1]))
     if not faces:

@@ -4,9 +4,6 @@ mirroring and the evaluation's subsets (:func:`select_faces`, :func:`paper_proto
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 import re
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -16,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, skip_row
 from candidefit.fit.schemes import LandmarkScheme, muct68
-from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
 __all__ = ["MUCT_IMAGE_SIZE", "MUCT68_MIRROR", "MUCT_CAMERAS", "MUCT_SUBSETS", "PAPER_PROTOCOL_FACES",
            "MIRROR_TOLERANCE_PX", "MuctName", "MuctFace", "MuctData", "parse_muct_name", "default_muct_path",
@@ -110,20 +107,6 @@ class MuctFace:
         return scheme.restricted(self.available)
 
 
-@dataclass(frozen=True)
-class SkippedRow:
-    """A row of the file that gives no face, and why."""
-
-    path: str
-    line: int
-    name: str | None
-    reason: str
-
-    def __str__(self) -> str:
-        who = f" ({self.name})" if self.name else ""
-        return f"{self.path}:{self.line}: skipping row{who}: {self.reason}"
-
-
 @dataclass(frozen=True, eq=False)
 class MuctData:
     """The faces read from a MUCT file and the rows skipped."""
@@ -142,19 +125,15 @@ def default_muct_path() -> Path:
 
 def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarray | None, str | None]:
     """The (68, 2) points of a row (NaN at ``0,0``), or None and the reason."""
-    tokens = [cells[col[c]] for c in _COLUMNS]
     try:
-        values = np.array(tokens, dtype=float)  # all at once; the first bad cell named below
+        values = np.array([cells[col[c]] for c in _COLUMNS], dtype=float)  # all at once; a bad cell named below
     except ValueError:
-        values = np.full(len(tokens), np.nan)
+        values = np.full(len(_COLUMNS), np.nan)
     if not np.all(np.isfinite(values)):
-        for k, (c, tok) in enumerate(zip(_COLUMNS, tokens, strict=True)):
-            try:
-                values[k] = float(tok)
-            except ValueError:
-                return None, f"{c} {tok.strip()!r} is not a number"
-            if not math.isfinite(values[k]):
-                return None, f"{c} {tok.strip()!r} is not finite"
+        try:
+            values = np.array([number(cells, col, c) for c in _COLUMNS])
+        except ValueError as exc:
+            return None, str(exc)
     pts = values.reshape(_N_POINTS, 2)
     pts[np.all(pts == 0.0, axis=1)] = np.nan
     w, h = MUCT_IMAGE_SIZE
@@ -165,54 +144,29 @@ def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarra
     return pts, None
 
 
-def _muct_rows(path: Path):
-    """The CSV reader of a MUCT file after its header, the header and its column of each name;
-    InputError naming the file for an unreadable, empty or incomplete header."""
-    data = read_regular_file(path, LANDMARK_MAX_BYTES, "MUCT landmark")  # no FIFO, device, huge file
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError("not a UTF-8 text MUCT landmark file (binary?)", path,
-                         data.count(b"\n", 0, exc.start) + 1) from None
-    rows = csv.reader(io.StringIO(text))
-    try:
-        header = next(rows)
-    except (StopIteration, csv.Error):
-        raise InputError("empty MUCT landmark file", path, 1) from None
-    col = {c.strip().lower(): i for i, c in enumerate(header)}
-    missing = [c for c in ("name",) + _COLUMNS if c not in col]
-    if missing:
-        raise InputError(f"MUCT header lacks the column(s) {', '.join(missing[:4])}"
-                         f"{' …' if len(missing) > 4 else ''} (expected name,tag,x00,y00,…,x67,y67)", path, 1)
-    return rows, header, col
-
-
-def _row_face(cells: list[str], line: int, header: list[str], col: dict[str, int], seen: dict[str, int],
-              scheme: LandmarkScheme, min_pairs: int) -> tuple[MuctFace | None, str | None, str | None]:
-    """``(face, name, None)`` of a data row, or ``(None, name, reason)`` when it gives no face."""
-    name = cells[col["name"]].strip() if col["name"] < len(cells) else None
-    if len(cells) != len(header) or name is None:  # (no name: too few columns)
-        return None, name, f"{len(cells)} columns, the header has {len(header)}"
+def _row_face(cells: list[str], name: str, line: int, col: dict[str, int], seen: dict[str, int],
+              scheme: LandmarkScheme, min_pairs: int) -> tuple[MuctFace | None, str | None]:
+    """``(face, None)`` of a data row, or ``(None, reason)`` when it gives no face."""
     info = parse_muct_name(name)
     if info is None:
-        return None, name, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"
+        return None, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"
     if name in seen:
-        return None, name, f"the name was already given on line {seen[name]}"
+        return None, f"the name was already given on line {seen[name]}"
     pts, why = _row_landmarks(cells, col)
     if pts is None:
-        return None, name, why
+        return None, why
     tok = cells[col["tag"]].strip() if "tag" in col else ""
     try:
         tag = int(tok) if tok else 0
     except ValueError:
-        return None, name, f"tag {tok!r} is not an integer"
+        return None, f"tag {tok!r} is not an integer"
     paired = np.asarray(scheme.point_indices)
     n_avail = int(np.all(np.isfinite(pts[paired]), axis=1).sum())
     if n_avail < min_pairs:
-        return None, name, (f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
-                            f"available, at least {min_pairs} are needed")
+        return None, (f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
+                      f"available, at least {min_pairs} are needed")
     pts.setflags(write=False)
-    return MuctFace(name, info, line, tag, pts), name, None
+    return MuctFace(name, info, line, tag, pts), None
 
 
 def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
@@ -230,30 +184,17 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
-    rows, header, col = _muct_rows(path)
+    col, rows = csv_rows(path, ("name",) + _COLUMNS, "MUCT landmark", "MUCT header",
+                         " (expected name,tag,x00,y00,…,x67,y67)")
     faces: list[MuctFace] = []
     skipped: list[SkippedRow] = []
     seen: dict[str, int] = {}
-
-    def skip(line, name, reason):
-        s = SkippedRow(str(path), line, name, reason)
-        skipped.append(s)
-        warn(str(s))
-
-    while True:
-        try:
-            cells = next(rows)
-        except StopIteration:
-            break
-        except csv.Error as exc:
-            skip(rows.line_num, None, f"malformed CSV: {exc}")
-            continue
-        line = rows.line_num
-        if not cells or all(not c.strip() for c in cells):
-            continue
-        face, name, why = _row_face(cells, line, header, col, seen, scheme, min_pairs)
+    for line, cells, error in rows:
+        name = cells[col["name"]].strip() if cells is not None and col["name"] < len(cells) else None
+        face, why = (None, error) if cells is None or name is None or error else _row_face(
+            cells, name, line, col, seen, scheme, min_pairs)
         if face is None:
-            skip(line, name, why)
+            skip_row(skipped, warn, path, line, name, str(why))
             continue
         seen[face.name] = line
         faces.append(face)

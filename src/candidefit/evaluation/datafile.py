@@ -1,0 +1,93 @@
+"""The data sets' CSV files (MUCT, AFLW2000-3D): the header checked, each row with its line, a row
+that gives no face skipped with one warning line (:class:`SkippedRow`)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from candidefit.errors import InputError
+from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
+
+__all__ = ["SkippedRow", "skip_row", "csv_rows", "number"]
+
+
+@dataclass(frozen=True)
+class SkippedRow:
+    """A row of the file that gives no face, and why."""
+
+    path: str
+    line: int
+    name: str | None
+    reason: str
+
+    def __str__(self) -> str:
+        who = f" ({self.name})" if self.name else ""
+        return f"{self.path}:{self.line}: skipping row{who}: {self.reason}"
+
+
+def skip_row(skipped: list[SkippedRow], warn: Callable[[str], None], path, line: int, name: str | None,
+             reason: str) -> None:
+    """Count the row in ``skipped`` and send its line to ``warn``."""
+    row = SkippedRow(str(path), line, name, reason)
+    skipped.append(row)
+    warn(str(row))
+
+
+def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the header",
+             hint: str = "") -> tuple[dict[str, int], Iterator[tuple[int, list[str] | None, str | None]]]:
+    """``(column of each header name, rows)`` of a CSV file whose header has ``required``: each
+    non-blank row as ``(line, cells, None)``, or with why it is no row (malformed CSV: ``cells``
+    None; a wrong number of columns).
+
+    Raises
+    ------
+    InputError
+        Naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or a
+        required column missing (``"{header} lacks the column(s) …{hint}"``).
+    """
+    data = read_regular_file(path, LANDMARK_MAX_BYTES, what)  # no FIFO, device, huge file
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not a UTF-8 text {what} file (binary?)", path, data.count(b"\n", 0, exc.start) + 1) from None
+    rows = csv.reader(io.StringIO(text))
+    try:
+        names = [c.strip().lower() for c in next(rows)]
+    except (StopIteration, csv.Error):
+        raise InputError(f"empty {what} file", path, 1) from None
+    col = {c: i for i, c in enumerate(names)}
+    missing = [c for c in required if c not in col]
+    if missing:
+        raise InputError(f"{header} lacks the column(s) {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}"
+                         f"{hint}", path, 1)
+    return col, _lines(rows, len(names))
+
+
+def _lines(rows, width: int) -> Iterator[tuple[int, list[str] | None, str | None]]:
+    while True:
+        try:
+            cells = next(rows)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            yield rows.line_num, None, f"malformed CSV: {exc}"
+            continue
+        if cells and any(c.strip() for c in cells):
+            yield rows.line_num, cells, None if len(cells) == width else f"{len(cells)} columns, the header has {width}"
+
+
+def number(cells: Sequence[str], col: dict[str, int], name: str) -> float:
+    """The finite number in column ``name``; ValueError naming the column and the cell."""
+    tok = cells[col[name]].strip()
+    try:
+        x = float(tok)
+    except ValueError:
+        raise ValueError(f"{name} {tok!r} is not a number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{name} {tok!r} is not finite")
+    return x
