@@ -10,27 +10,20 @@ baselines).
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-from dataclasses import asdict, fields
+from dataclasses import fields
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from candidefit.evaluation.aflw_data import angle_error_deg
-from candidefit.evaluation.report import _fmt, _plt, _save, markdown_table
-from candidefit.util.atomic import atomic_write_text
+from candidefit.evaluation.report import _fmt, _images, _pct, _plt, _save, _title, markdown_table, table_csv, write_run
 
 __all__ = ["aflw_tables", "uncertainty_table", "aflw_markdown_report", "plot_aflw_geodesic", "plot_aflw_bins",
            "plot_aflw_pitch", "write_aflw_report"]
 
 #: The methods of the headline table and the pitch-error plot.
 KEY_METHODS = ("DLT-S-lambda", "A6-WP", "eos", "solvepnp")
-
-
-def _pct(x) -> str:
-    return "–" if x is None else f"{100 * x:.3g}%"
 
 
 def _entries(block: dict) -> dict:
@@ -177,11 +170,8 @@ def _protocol_lines(summary: dict) -> list[str]:
 def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
     """The Markdown report of an AFLW run (``plots``: name -> relative PNG path)."""
     plots = plots or {}
-    parts = ["# candidefit evaluation: AFLW2000-3D head pose", ""]
-    if command:
-        parts += ["```", command, "```", ""]
-    parts += ["## Protocol", "", *_protocol_lines(summary), "", "## Headline", "",
-              markdown_table(*before_table(summary)), ""]
+    parts = _title("AFLW2000-3D head pose", command) + [*_protocol_lines(summary), "", "## Headline", "",
+                                                         markdown_table(*before_table(summary)), ""]
     for title, (h, rows) in aflw_tables(summary).items():
         parts += [f"## {title}", "", markdown_table(h, rows), ""]
     parts += ["Columns: MAE the mean absolute error of AFLW's yaw, pitch and roll (degrees), `mean MAE` their "
@@ -195,10 +185,8 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                   "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
                   "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
                   "among the others.", ""]
-    for key, label in (("geodesic", "geodesic error per method"), ("yaw_bins", "MAE per |yaw| bin"),
-                       ("pitch_error", "pitch error against yaw")):
-        if key in plots:
-            parts += [f"![{label}]({plots[key]})", ""]
+    parts += _images(plots, {"geodesic": "geodesic error per method", "yaw_bins": "MAE per |yaw| bin",
+                             "pitch_error": "pitch error against yaw"})
     photos = summary.get("photos")
     if photos and photos["rows"]:
         parts += ["## The nine images through the photo path (DLT-S-λ)", "", markdown_table(*_photo_table(photos)), "",
@@ -207,31 +195,14 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
     return "\n".join(parts)
 
 
-def _records_csv(records) -> str:
-    """One row per record; the standard errors in three columns ``se_yaw``, ``se_pitch``, ``se_roll``."""
-    names = [f.name for f in fields(records[0]) if f.name != "se"] if records else []
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names + (["se_yaw", "se_pitch", "se_roll"] if records else []))
-    for r in records:
-        row = asdict(r)
-        se = row.pop("se") or ("", "", "")
-        w.writerow(["" if v is None else v for v in row.values()] + list(se))
-    return buf.getvalue()
-
-
 def write_aflw_report(summary: dict, records, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """Write report.md, results.json, records.csv and the three plots into ``out_dir`` (created if missing)."""
-    from candidefit.util.jsonable import to_jsonable
+    """Write report.md, results.json, records.csv (the standard errors in three columns ``se_yaw``,
+    ``se_pitch``, ``se_roll``) and the three plots into ``out_dir`` (created if missing)."""
+    from candidefit.evaluation.aflw import PoseRecord
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [plot_aflw_geodesic(records, summary, out / "geodesic.png"),
-               plot_aflw_bins(summary, out / "yaw_bins.png"),
-               plot_aflw_pitch(records, summary, out / "pitch_error.png")]
-    plots = {"geodesic": "geodesic.png", "yaw_bins": "yaw_bins.png", "pitch_error": "pitch_error.png"}
-    written.append(atomic_write_text(out / "report.md", aflw_markdown_report(summary, plots, command)))
-    written.append(atomic_write_text(out / "results.json",
-                                     json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n"))
-    written.append(atomic_write_text(out / "records.csv", _records_csv(records)))
-    return written
+    figures = {"geodesic": partial(plot_aflw_geodesic, records, summary), "yaw_bins": partial(plot_aflw_bins, summary),
+               "pitch_error": partial(plot_aflw_pitch, records, summary)}
+    names = [f.name for f in fields(PoseRecord) if f.name != "se"]
+    text = table_csv(names + ["se_yaw", "se_pitch", "se_roll"],
+                     ([getattr(r, n) for n in names] + list(r.se or ("", "", "")) for r in records))
+    return write_run(out_dir, figures, lambda plots: aflw_markdown_report(summary, plots, command), summary, text)

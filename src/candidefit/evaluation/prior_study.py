@@ -4,7 +4,6 @@ faces; :func:`write_prior_study` writes the JSON, table and Pareto plot (docs/re
 
 from __future__ import annotations
 
-import json
 import math
 import time
 import warnings
@@ -22,8 +21,6 @@ from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
-from candidefit.util.atomic import atomic_write_text
-from candidefit.util.jsonable import to_jsonable
 from candidefit.util.workers import check_jobs, map_in_workers
 
 __all__ = ["StudyConfig", "PRIOR_SWEEPS", "CONTINUATIONS", "SHAPE_RIDGE", "SHAPE_RIDGE_SETTING", "REFERENCES",
@@ -223,16 +220,16 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
 
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""
-    head = ("| configuration | frontal MSE px² | below A6-WP | fold-free frontal | fold-free all cameras "
-            "| identity spread | identity ICC | synthetic vertex_mse | synthetic fold-free | ms/fit |")
-    lines = [head, "|" + "---|" * 10]
-    for r in study["rows"]:
-        below = "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%"
-        lines.append(f"| {r['label']} | {r['frontal_mse']:.2f} | {below} | {100 * r['frontal_fold_free']:.1f}% "
-                     f"| {100 * r['cameras_fold_free']:.2f}% | {r['identity_spread']:.3f} "
-                     f"| {r['identity_icc']:.3f} " f"| {r['vertex_mse']:.3e} | {100 * r['synthetic_fold_free']:.1f}% "
-                     f"| {r['time_ms_median']:.1f} |")
-    return "\n".join(lines) + "\n"
+    from candidefit.evaluation.report import markdown_table
+
+    headers = ["configuration", "frontal MSE px²", "below A6-WP", "fold-free frontal", "fold-free all cameras",
+               "identity spread", "identity ICC", "synthetic vertex_mse", "synthetic fold-free", "ms/fit"]
+    rows = [[r["label"], f"{r['frontal_mse']:.2f}",
+             "" if r["frontal_below_a6_wp"] is None else f"{100 * r['frontal_below_a6_wp']:.1f}%",
+             f"{100 * r['frontal_fold_free']:.1f}%", f"{100 * r['cameras_fold_free']:.2f}%",
+             f"{r['identity_spread']:.3f}", f"{r['identity_icc']:.3f}", f"{r['vertex_mse']:.3e}",
+             f"{100 * r['synthetic_fold_free']:.1f}%", f"{r['time_ms_median']:.1f}"] for r in study["rows"]]
+    return markdown_table(headers, rows) + "\n"
 
 
 def _special(row: dict) -> bool:
@@ -240,12 +237,10 @@ def _special(row: dict) -> bool:
     return (row["lambda_floor"] is not None or bool(row.get("lambda_s")) or row.get("prior_hinge_weight") is not None)
 
 
-def _plot(study: dict, path: Path) -> None:
-    import matplotlib
+def _plot(study: dict, path: Path) -> Path:
+    from candidefit.evaluation.report import _plt, _save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     rows = study["rows"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     priors = list(dict.fromkeys(r["prior"] for r in rows if r["prior"] is not None))
@@ -283,21 +278,15 @@ def _plot(study: dict, path: Path) -> None:
     axes[0].legend(title="prior (labels: λ_t)")
     fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and identity consistency")
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    return _save(fig, path)
 
 
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:
     """Write ``prior_study.json``, ``prior_study.md`` and (with matplotlib) ``prior_pareto.png``
     into ``out_dir``; returns the paths written."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    p = out / "prior_study.json"
-    atomic_write_text(p, json.dumps(to_jsonable(study), indent=1, allow_nan=False) + "\n")
-    written.append(p)
+    from candidefit.evaluation.report import json_text, write_texts
+
+    written = write_texts(out_dir, {"prior_study.json": json_text(study, indent=1)})
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:
         md += [f"`{command}`", ""]
@@ -307,15 +296,8 @@ def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[
            "1 px noise, jaw points on the silhouette, dynamic contour). Every fit uses the dynamic contour.", "",
            study_table(study)]
     try:
-        import matplotlib  # noqa: F401
-
-        p = out / "prior_pareto.png"
-        _plot(study, p)
-        written.append(p)
+        written.append(_plot(study, Path(out_dir) / "prior_pareto.png"))
         md += ["![Pareto plot](prior_pareto.png)", ""]
     except ImportError:
         pass
-    p = out / "prior_study.md"
-    atomic_write_text(p, "\n".join(md))
-    written.append(p)
-    return written
+    return written + write_texts(out_dir, {"prior_study.md": "\n".join(md)})

@@ -9,17 +9,18 @@ import csv
 import io
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from candidefit.util.atomic import atomic_path, atomic_write_text
+from candidefit.util.atomic import atomic_path, write_file
 
 __all__ = ["main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots", "plot_lambda_t",
            "plot_lambda_c", "plot_noise", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "write_muct_report"]
+           "table_csv", "json_text", "write_texts", "write_run"]
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -261,6 +262,15 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
 
 # --- Files ----------------------------------------------------------------------------------------
 
+def table_csv(header: Sequence[str], rows: Iterable[Sequence]) -> str:
+    """CSV text of ``header`` and ``rows`` (None: an empty cell)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(["" if v is None else v for v in row] for row in rows)
+    return buf.getvalue()
+
+
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
     from dataclasses import fields
@@ -268,12 +278,34 @@ def records_csv(records) -> str:
     from candidefit.evaluation.protocol import FitRecord
 
     names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for r in records:
-        w.writerow(["" if getattr(r, n) is None else getattr(r, n) for n in names])
-    return buf.getvalue()
+    return table_csv(names, ([getattr(r, n) for n in names] for r in records))
+
+
+def json_text(summary: dict, indent: int = 2) -> str:
+    """``summary`` as the JSON text of a results file."""
+    from candidefit.util.jsonable import to_jsonable
+
+    return json.dumps(to_jsonable(summary), indent=indent, allow_nan=False) + "\n"
+
+
+def write_texts(out_dir: str | Path, texts: dict[str, str]) -> list[Path]:
+    """Write each ``{file name: text}`` into ``out_dir`` (made if missing), atomically."""
+    return [write_file(Path(out_dir) / name, text) for name, text in texts.items()]
+
+
+def write_run(out_dir: str | Path, figures: Mapping[str, Callable[[Path], Path]], report: Callable[[dict], str],
+              summary: dict, records_text: str) -> list[Path]:
+    """A run's files: each figure ``NAME.png`` (``figures``: name -> plot of a path), then
+    ``report.md`` (``report(plots)``, plots: name -> file name), ``results.json`` and ``records.csv``."""
+    written = [draw(Path(out_dir) / f"{name}.png") for name, draw in figures.items()]
+    texts = {"report.md": report({p.stem: p.name for p in written}), "results.json": json_text(summary),
+             "records.csv": records_text}
+    return written + write_texts(out_dir, texts)
+
+
+def _images(plots: dict[str, str], labels: dict[str, str]) -> list[str]:
+    """The Markdown lines of the plots drawn, ``labels``: name -> alt text."""
+    return [line for key, label in labels.items() if key in plots for line in (f"![{label}]({plots[key]})", "")]
 
 
 def _protocol(summary: dict) -> str:
@@ -332,10 +364,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
     if neutral is not None:
         parts += [f"Reference: the undeformed mean face has `vertex_mse` {_fmt(neutral)} "
                   "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
-    if "boxplots" in plots:
-        parts += [f"![MSE and E_flip per variant]({plots['boxplots']})", ""]
-    if "per_face" in plots:
-        parts += [f"![per-face MSE and E_flip]({plots['per_face']})", ""]
+    parts += _images(plots, {"boxplots": "MSE and E_flip per variant", "per_face": "per-face MSE and E_flip"})
     est = summary.get("estimable")
     if est:
         parts += ["## Estimable parameters", "",
@@ -372,34 +401,24 @@ def _comparison_lines(block: dict) -> list[str]:
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths."""
-    if result.summary.get("data") == "muct":
-        return write_muct_report(result, out_dir, command)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ``command``: the command line, quoted in the report) and return their paths: on MUCT data
+    the plots ``distributions.png``, ``cameras.png`` and ``consistency.png``."""
     s, recs = result.summary, result.records
-    written = []
-    plots = {}
-    written.append(plot_boxplots(recs, s, out / "boxplots.png"))
-    plots["boxplots"] = "boxplots.png"
+    figures: dict[str, Callable[[Path], Path]]
+    if s.get("data") == "muct":
+        figures = {"distributions": partial(plot_muct_distributions, recs, s)}
+        if s["cameras"]:
+            figures["cameras"] = partial(plot_muct_cameras, s)
+        figures["consistency"] = partial(plot_muct_consistency, s)
+        return write_run(out_dir, figures, lambda plots: muct_markdown_report(s, plots, command), s,
+                         records_csv(recs))
+    figures = {"boxplots": partial(plot_boxplots, recs, s)}
     if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
-        written.append(plot_per_face(recs, s, out / "per_face.png"))
-        plots["per_face"] = "per_face.png"
-    sweeps = s.get("sweeps", {})
+        figures["per_face"] = partial(plot_per_face, recs, s)
     for name, fn in (("lambda_t", plot_lambda_t), ("lambda_c", plot_lambda_c), ("noise", plot_noise)):
-        if sweeps.get(name):
-            written.append(fn(s, out / f"{name}.png"))
-            plots[name] = f"{name}.png"
-    return written + _write_texts(out, markdown_report(s, plots, command), s, recs)
-
-
-def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
-    """report.md, results.json and records.csv of a run, each written atomically."""
-    from candidefit.util.jsonable import to_jsonable
-
-    return [atomic_write_text(out / "report.md", report),
-            atomic_write_text(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n"),
-            atomic_write_text(out / "records.csv", records_csv(records))]
+        if s.get("sweeps", {}).get(name):
+            figures[name] = partial(fn, s)
+    return write_run(out_dir, figures, lambda plots: markdown_report(s, plots, command), s, records_csv(recs))
 
 
 # --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
@@ -583,10 +602,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               "standard deviation over subjects and sessions of yaw (pitch) of camera b-e minus camera a, "
               "mean over the four pairs; mirror Δyaw the median over face/mirror pairs of the absolute "
               "yaw + yaw′ (a face's yaw and its mirror's should cancel).", ""]
-    for key, label in (("distributions", "MSE and e_flip per variant"), ("cameras", "per camera"),
-                       ("consistency", "consistency measures")):
-        if key in plots:
-            parts += [f"![{label}]({plots[key]})", ""]
+    parts += _images(plots, {"distributions": "MSE and e_flip per variant", "cameras": "per camera",
+                             "consistency": "consistency measures"})
     d = summary["variants"].get("DLT-S-lambda")
     if d:
         parts += ["## Worst faces (DLT-S-lambda)", "",
@@ -616,20 +633,3 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                   f"{_fmt(m['animation_rms_median'])}. Left/right unit pairs: "
                   + ", ".join(f"{a} ↔ {b}" for a, b in summary["mirror_units"]["animation_pairs"]), ""]
     return "\n".join(parts)
-
-
-def write_muct_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """The MUCT counterpart of :func:`write_report`: report.md, results.json, records.csv and
-    the plots ``distributions.png``, ``cameras.png``, ``consistency.png``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    s, recs = result.summary, result.records
-    written, plots = [], {}
-    written.append(plot_muct_distributions(recs, s, out / "distributions.png"))
-    plots["distributions"] = "distributions.png"
-    if s["cameras"]:
-        written.append(plot_muct_cameras(s, out / "cameras.png"))
-        plots["cameras"] = "cameras.png"
-    written.append(plot_muct_consistency(s, out / "consistency.png"))
-    plots["consistency"] = "consistency.png"
-    return written + _write_texts(out, muct_markdown_report(s, plots, command), s, recs)

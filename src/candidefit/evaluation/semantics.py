@@ -483,12 +483,7 @@ def semantics_table(summary: dict) -> str:
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
-    import json
+    from candidefit.evaluation.report import json_text, write_texts
 
-    from candidefit.util.atomic import write_file
-    from candidefit.util.jsonable import to_jsonable
-
-    out = Path(out_dir)
     head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
-    return [write_file(out / "report.md", head + semantics_table(summary)),
-            write_file(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n")]
+    return write_texts(out_dir, {"report.md": head + semantics_table(summary), "results.json": json_text(summary)})
