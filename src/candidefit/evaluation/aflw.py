@@ -17,6 +17,7 @@ import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -231,32 +232,23 @@ class _AflwWorker:
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
-        self._fitters: Any = None
-        self._eos: Any = None
-        self._sfm: np.ndarray | None = None
         self.warmed = False
 
-    @property
+    @cached_property
     def fitters(self):
-        if self._fitters is None:
-            from candidefit.fit.fitter import Fitters
+        from candidefit.fit.fitter import Fitters
 
-            self._fitters = Fitters(self.model)
-        return self._fitters
+        return Fitters(self.model)
 
-    @property
+    @cached_property
     def eos(self):
-        if self._eos is None:
-            from candidefit.evaluation.bench import eos_setup
+        from candidefit.evaluation.bench import eos_setup
 
-            self._eos = eos_setup(self.eos_dir)
-        return self._eos
+        return eos_setup(self.eos_dir)
 
-    @property
+    @cached_property
     def sfm(self) -> np.ndarray:
-        if self._sfm is None:
-            self._sfm = sfm_ibug_points(self.eos_dir)
-        return self._sfm
+        return sfm_ibug_points(self.eos_dir)
 
 
 def _timed(fn) -> tuple[Any, float, str | None]:

@@ -19,7 +19,7 @@ from candidefit.evaluation.consistency import (
 from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
 from candidefit.evaluation.protocol import _pct_lower, estimable_counts
 
-__all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "add_targets", "variant_stats", "fit_params"]
+__all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "muct_targets", "variant_stats", "fit_params"]
 
 #: The paper's MUCT figures (Grasshof et al. 2015, Sec. 4): 104 frontal faces, 49 points.
 PAPER_MUCT: dict[str, Any] = {"faces": 104, "points": 49, "estimable_animation_units": 38, "animation_units": 65,
@@ -129,44 +129,39 @@ def _per_face(records, variant):
     return {r.face_name: r for r in records if r.variant == variant and r.ok}
 
 
-def _targets(summary: dict, records) -> dict:
-    """Each target of the issue: the figure, the bound, met or not (None: not measurable here)."""
+def muct_targets(summary: dict, records) -> dict:
+    """Each target of the issue for DLT-S-λ once ``wall_time_s`` is in ``summary``: the figure, the
+    bound, met or not (None: not measurable here)."""
     out: dict[str, Any] = {}
     v = summary["variants"].get(DEFAULT_VARIANT)
     if v is None:
         return out
 
-    def target(name, value, bound, met):
-        out[name] = {"value": value, "bound": bound, "met": None if value is None else bool(met)}
+    def target(name, value, bound_key, at_most=False):
+        bound = TARGETS[bound_key]
+        met = None if value is None else bool(value <= bound if at_most else value >= bound)
+        out[name] = {"value": value, "bound": bound, "met": met}
 
-    ff = v["fold_free_fraction"]
-    target("fold_free_all", ff, TARGETS["fold_free_all"], ff is not None and ff >= TARGETS["fold_free_all"])
+    target("fold_free_all", v["fold_free_fraction"], "fold_free_all")
     cams = {c: b["variants"][DEFAULT_VARIANT]["fold_free_fraction"] for c, b in summary["cameras"].items()}
-    worst = min((x for x in cams.values() if x is not None), default=None)
-    target("fold_free_every_camera", worst, TARGETS["fold_free_camera"],
-           worst is not None and worst >= TARGETS["fold_free_camera"])
+    target("fold_free_every_camera", min((x for x in cams.values() if x is not None), default=None), "fold_free_camera")
     out["fold_free_every_camera"]["per_camera"] = cams
     fr = summary["frontal"]["variants"].get(DEFAULT_VARIANT, {}) if summary["frontal"]["faces"] else {}
-    ffr = fr.get("fold_free_fraction")
-    target("fold_free_frontal", ffr, TARGETS["fold_free_frontal"], ffr is not None and ffr >= 1.0)
+    target("fold_free_frontal", fr.get("fold_free_fraction"), "fold_free_frontal")
     dlt = summary["frontal"]["variants"].get("DLT", {}) if summary["frontal"]["faces"] else {}
     ratio = (fr["mse_px2"] / dlt["mse_px2"]) if fr.get("mse_px2") and dlt.get("mse_px2") else None
-    target("mse_frontal_vs_dlt", ratio, TARGETS["mse_frontal_vs_dlt"],
-           ratio is not None and ratio <= TARGETS["mse_frontal_vs_dlt"])
+    target("mse_frontal_vs_dlt", ratio, "mse_frontal_vs_dlt", at_most=True)
     a, b = _per_face(records, "A6-WP"), _per_face(records, DEFAULT_VARIANT)
     both = [n for n in b if n in a]
     frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
-    target("mse_below_a6_wp_faces", frac, TARGETS["mse_below_a6_wp_faces"],
-           frac is not None and frac >= TARGETS["mse_below_a6_wp_faces"])
+    target("mse_below_a6_wp_faces", frac, "mse_below_a6_wp_faces")
     icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
     met = (icc[DEFAULT_VARIANT] is not None and all(icc[k] is not None and icc[DEFAULT_VARIANT] > icc[k]
                                                     for k in ("A6-WP", "DLT")))
     out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT",
                                                "met": None if icc[DEFAULT_VARIANT] is None or icc["A6-WP"] is None
                                                or icc["DLT"] is None else met}
-    my = v.get("mirror_yaw_deg_median")
-    target("mirror_yaw_deg_median", my, TARGETS["mirror_yaw_deg_median"],
-           my is not None and my <= TARGETS["mirror_yaw_deg_median"])
+    target("mirror_yaw_deg_median", v.get("mirror_yaw_deg_median"), "mirror_yaw_deg_median", at_most=True)
     full = summary["faces"] >= 5000 and len(summary["variants"]) >= 9 and summary["jobs"] == 2
     t = summary.get("wall_time_s")
     out["time_5000_faces_9_variants_jobs2"] = {
@@ -202,30 +197,18 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
         rig = rig_consistency(rows)
         mir = mirror_consistency(rows, mirror, d_s, d_a)
         consistency[v] = {"identity": ident, "rig": rig, "mirror": mir}
-        s = block["variants"][v]
-        s["identity_icc"] = ident["icc_mean"]
-        s["identity_within_over_between"] = ident["within_over_between_median"]
-        s["rig_yaw_sd_deg"] = rig["yaw_sd_deg"]
-        s["rig_pitch_sd_deg"] = rig["pitch_sd_deg"]
-        s["mirror_yaw_deg_median"] = mir["yaw_deg_median"]
-        s["mirror_roll_deg_median"] = mir["roll_deg_median"]
-        s["mirror_pitch_deg_median"] = mir["pitch_deg_median"]
-        s["mirror_shape_rms_median"] = mir["shape_rms_median"]
+        block["variants"][v].update(
+            identity_icc=ident["icc_mean"], identity_within_over_between=ident["within_over_between_median"],
+            rig_yaw_sd_deg=rig["yaw_sd_deg"], rig_pitch_sd_deg=rig["pitch_sd_deg"],
+            **{f"mirror_{k}": mir[k] for k in ("yaw_deg_median", "roll_deg_median", "pitch_deg_median",
+                                                "shape_rms_median")})
     estimable = estimable_counts(model, schemes=("muct68",), lambda_c=config.lambda_c)["muct68"]
     frontal = _block([r for r in records if r.face_name in frontal_names], variants)
-    summary = {"data": "muct", "muct": info["path"], "subset": config.subset, "landmarks": "muct68",
-               "lambda_t": config.lambda_t, "lambda_c": config.lambda_c, "jobs": config.jobs,
-               "config": config.to_dict(), "faces": block["faces"], "rows": info["rows"],
-               "skipped": len(info["skipped"]), "skipped_rows": list(info["skipped"]), "fits": len(records),
-               "failed": int(sum(not r.ok for r in records)), "variants": block["variants"],
-               "paper_protocol": _paper_protocol(records, variants, set(info["protocol"]), estimable),
-               "frontal": frontal, "cameras": cameras, "consistency": consistency, "mirror_units": mirror.to_dict(),
-               "estimable": {"muct68": estimable}}
-    return summary
-
-
-def add_targets(summary: dict, records) -> dict:
-    """Add ``targets`` (each of the issue's targets for DLT-S-λ: value, bound, met) once
-    ``wall_time_s`` is known; returns ``summary``."""
-    summary["targets"] = _targets(summary, records)
-    return summary
+    return {"data": "muct", "muct": info["path"], "subset": config.subset, "landmarks": "muct68",
+            "lambda_t": config.lambda_t, "lambda_c": config.lambda_c, "jobs": config.jobs,
+            "config": config.to_dict(), "faces": block["faces"], "rows": info["rows"],
+            "skipped": len(info["skipped"]), "skipped_rows": list(info["skipped"]), "fits": len(records),
+            "failed": int(sum(not r.ok for r in records)), "variants": block["variants"],
+            "paper_protocol": _paper_protocol(records, variants, set(info["protocol"]), estimable),
+            "frontal": frontal, "cameras": cameras, "consistency": consistency, "mirror_units": mirror.to_dict(),
+            "estimable": {"muct68": estimable}}

@@ -544,22 +544,17 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
         from candidefit.evaluation.identity import muct_identity
-        from candidefit.evaluation.muct import summarise_muct
+        from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
         summary["identity_transfer"] = muct_identity(config, model)  # issue 23
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_
-    wall = time.perf_counter() - t0
-    summary["wall_time_s"] = wall
-    if muct_info is not None:
-        from candidefit.evaluation.muct import add_targets
-
-        # the machine may be shared: the CPU time of this process and its workers, and the load
-        summary["cpu_time_s"] = _cpu_seconds() - cpu0
-        summary["load_average"] = {"start": load0, "end": _load_average()}
-        add_targets(summary, records)
+    summary["wall_time_s"] = wall = time.perf_counter() - t0
+    if muct_info is not None:  # the machine may be shared: the CPU time of this process and its workers, the load
+        summary.update(cpu_time_s=_cpu_seconds() - cpu0, load_average={"start": load0, "end": _load_average()})
+        summary["targets"] = muct_targets(summary, records)
     return EvaluationResult(config, records, summary, wall)
 
 
