@@ -1,12 +1,8 @@
 """The command-line reference, rendered from the Typer app itself:
 ``python -m candidefit.devtools.cli_reference [FILE]`` (default: print it; ``docs/cli.md`` is its
-committed output, which ``tests/test_cli_reference.py`` checks is current).
-
-Every command (and subcommand) gets a section: its usage line, its help text (a ``\\b`` paragraph,
-which Click prints unwrapped, as a code block) and a table of its arguments and options as
-``--help`` shows them (names and metavar, help, the ``[default: ...]`` / range notes); an option
-described exactly so by an earlier command (the shared fitting and detection options, ``--model``
-...) is named in one row per that command instead. Nothing is written by hand."""
+committed output, which ``tests/test_cli_reference.py`` checks is current): per command its usage,
+help and a table of its options as ``--help`` shows them; an option described exactly so by an
+earlier command is named in one row per that command instead."""
 
 from __future__ import annotations
 

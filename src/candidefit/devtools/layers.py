@@ -5,15 +5,10 @@ layer (sideways)::
 
     errors, _version, util  <  model  <  geometry  <  io  <  fit  <  photo  <  view  <  evaluation  <  batch  <  cli
 
-The top-level ``candidefit/__init__.py`` may import anything but ``cli``; nothing imports
-``cli`` (only ``cli`` itself and the ``python -m candidefit`` entry point, ``candidefit/__main__.py``)
-and nothing imports ``devtools`` (the tools, which may import anything: ``cli_reference`` reads
-the ``cli`` app). Every import is read with :mod:`ast`: module-level, function-local and
-``TYPE_CHECKING`` ones alike, relative ones resolved, ``importlib.import_module("candidefit....")``
-calls with a literal name.
-
-Exit status 0 when every import goes downward or sideways (the layer order is printed), 1 with
-one ``file:line: A imports B`` line per violation."""
+The top-level package may import all but ``cli``; only ``cli`` and ``candidefit/__main__.py`` import
+``cli``; only ``devtools`` imports ``devtools`` (which may import anything). Every import counts
+(function-local, ``TYPE_CHECKING``, relative, ``import_module("candidefit....")``). Exit status 1
+with one ``file:line: A imports B`` line per violation."""
 
 from __future__ import annotations
 

@@ -1,13 +1,5 @@
-"""``candidefit evaluate aflw2000``: head pose against AFLW2000-3D's ground truth.
-
-Every protocol face (:func:`candidefit.evaluation.aflw_data.protocol_faces`) is fitted, per
-landmark set, by every variant and, on the same landmarks in the same run, by eos (its default
-``fit_shape_and_pose``) and OpenCV's ``solvePnP`` with the Surrey Face Model mean's iBUG points
-(:func:`solvepnp_rotation`); each estimate is converted to AFLW's rotation
-(:mod:`candidefit.evaluation.aflw_data`) and :func:`pose_metrics` measures it. The nine AFLW
-images with ``.mat`` files also go through the photo path (:func:`photo_poses`). A fit without a
-head pose counts as failed (``no_pose``). Protocol and columns: docs/research/evaluation.md.
-"""
+"""``candidefit evaluate aflw2000``: head pose of every variant, eos and solvePnP against
+AFLW2000-3D's ground truth (protocol and columns: docs/research/evaluation.md)."""
 
 from __future__ import annotations
 

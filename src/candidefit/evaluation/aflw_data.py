@@ -1,14 +1,6 @@
-"""The AFLW2000-3D head-pose data (Zhu et al., CVPR 2016) and its angle convention.
-
-:func:`read_aflw` reads ``../shared/aflw2000`` (its README: 68 landmarks per face in two versions,
-``landmarks_pt3d68.csv`` and ``landmarks_reannotated68.csv``, 1-based pixels, and ``pose_gt.csv``);
-a malformed row is skipped with one warning line naming the file and line, and counted.
-:func:`protocol_faces` picks the evaluated faces (``in_eval_range_99 == 1``, not ``fit_all3``: 987).
-AFLW's rotation is ``R = Rx(pitch)·Ry(yaw)·Rz(roll)`` with Zhu's matrices; every estimate is
-converted to it by one frame change, ``R_aflw = diag(1, −1, −1) · R_camera``
-(:func:`aflw_rotation_from_camera`; derivation and signs: docs/research/evaluation.md, "AFLW2000-3D"),
-and compared as matrices (:func:`geodesic_deg`), never as Euler triples of different conventions.
-"""
+"""The AFLW2000-3D head-pose data (Zhu et al., CVPR 2016): :func:`read_aflw`, :func:`protocol_faces`
+and AFLW's rotation ``R = Rx(pitch)·Ry(yaw)·Rz(roll)``, which every estimate is converted to
+(:func:`aflw_rotation_from_camera`; signs: docs/research/evaluation.md, "AFLW2000-3D")."""
 
 from __future__ import annotations
 
@@ -204,30 +196,10 @@ def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> 
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
-    """Read the pose file and the landmark files of ``sets`` from ``folder``.
-
-    Parameters
-    ----------
-    folder : str or Path, optional
-        Default :func:`default_aflw_dir`.
-    sets : sequence of str
-        Landmark sets (:data:`AFLW_SETS`).
-    warn : callable(str), optional
-        Receives one line per skipped row, ``FILE:LINE: skipping row (ID): reason`` (a wrong number
-        of columns, a value that is not a number, a repeated id, a face missing from a file);
-        default :func:`warnings.warn`.
-
-    Returns
-    -------
-    AflwData
-        The faces in the pose file and in every landmark file, ordered by ``index``.
-
-    Raises
-    ------
-    InputError
-        Naming the folder or the file (and line): not a folder, a missing or unreadable file, a
-        header without a needed column, no face at all.
-    """
+    """The faces of ``folder`` (default :func:`default_aflw_dir`) in the pose file and in the landmark
+    file of every set of ``sets``, ordered by ``index``; ``warn`` (default :func:`warnings.warn`) gets
+    one line per skipped row, ``FILE:LINE: skipping row (ID): reason``. InputError naming the folder
+    or the file (and line): not a folder, a missing or unreadable file, a missing column, no face."""
     folder = Path(folder) if folder is not None else default_aflw_dir()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if not folder.is_dir():

@@ -1,14 +1,5 @@
 """A shared identity across images (issue 23): synthetic people with a known shape, and the MUCT
-identity transfer (``identity_transfer`` of ``candidefit evaluate muct``).
-
-:func:`identity_transfer`: for each MUCT subject and session (the five cameras of one shot, not
-mirrored), each camera in turn is held out; the shape is fitted jointly from the other four
-(:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`), then the held-out view
-is fitted with a shape held (pose and expression free) and its landmark MSE compared for:
-``joint`` (the joint shape), ``mean_shape`` (the model's mean shape, ``s = 0``), ``one_image``
-(one other image's own shape, the mean over the four choices), ``mean_of_four`` (the mean of
-the four single-image shapes) and ``free`` (the view's own fit). The ICC of the joint shapes
-(cameras a–d) over a subject's sessions is given where a subject has several."""
+identity transfer (``identity_transfer`` of ``candidefit evaluate muct``; docs/research/identity.md)."""
 
 from __future__ import annotations
 
@@ -27,7 +18,8 @@ from candidefit.fit.schemes import LandmarkScheme, muct68
 
 __all__ = ["VARIANTS", "synthetic_person", "identity_transfer", "identity_tables"]
 
-#: The held-out view's fits compared (see the module docstring).
+#: The held-out view's fits compared: the joint shape of the other four views, the mean of their four
+#: single-image shapes, one of them (mean over the four), the model's mean shape, the view's own fit.
 VARIANTS = ("joint", "mean_of_four", "one_image", "mean_shape", "free")
 
 
@@ -104,9 +96,9 @@ def _summary(rows: list[dict]) -> dict:
 
 def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None, held: Sequence[str] = MUCT_CAMERAS,
                       progress: Callable[[int, int], None] | None = None) -> dict:
-    """The MUCT identity transfer (module docstring) over ``faces`` (e.g. ``read_muct().faces``; the
-    shots with all five cameras, not mirrored, count), the cameras ``held`` out in turn, ``fitters``
-    default options (scheme ``muct68`` restricted per face), ``progress(done, total)`` after each shot.
+    """Each camera of a MUCT shot (the five not mirrored views of ``faces``) held out in turn: its MSE
+    with a shape held (:data:`VARIANTS`) against the shape fitted jointly from the other four
+    (:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`).
 
     Returns ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
     ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape within a

@@ -1,13 +1,6 @@
-"""Whether the action units mean what their names say (issue 22): ``candidefit evaluate semantics``.
-
-Each unit with a geometric correlate in the landmarks (lid gap, mouth opening, brow to eye, …;
-:data:`UNIT_CORRELATES`) is compared with it by Spearman's correlation, within a person: on MUCT
-relative to each subject's mean over its images, on a video across its frames. The correlates
-are measured in the face's own frame (the landmarks mapped to the model's x, y by the fitted
-camera at the face) in units of the inter-ocular distance. Blinks (:func:`blink_response`): on
-the frames whose lid gap is below half its median, the eyes-closed reading must rise against
-the frames around. docs/research/unit_semantics.md has the tables and the method.
-"""
+"""Whether the action units mean what their names say (issue 22), ``candidefit evaluate semantics``:
+each unit against its landmark correlate (:data:`UNIT_CORRELATES`) by Spearman's ρ within a person,
+and the blinks (docs/research/unit_semantics.md has the method and the tables)."""
 
 from __future__ import annotations
 
