@@ -30,7 +30,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
-from candidefit.evaluation.protocol import VARIANTS, checked_variants
+from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting
 from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
@@ -441,13 +441,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
         A bad option, or a missing or malformed AFLW folder or file (naming it and the line).
     """
     config = config.validated()
-    warnings_: list[str] = []
-
-    def _warn(msg: str) -> None:
-        warnings_.append(msg)
-        if warn is not None:
-            warn(msg)
-
+    warnings_, _warn = collecting(warn)
     t0 = time.perf_counter()
     assert config.aflw is not None and config.eos_dir is not None  # validated() sets them
     data = read_aflw(config.aflw, config.sets, _warn)

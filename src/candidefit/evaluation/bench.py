@@ -181,11 +181,9 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
         out.setdefault(key, None)
     if REFERENCE in out["methods"]:
         out["reference_ms_median"] = out["methods"][REFERENCE]["cpu_ms_median"]
-    many = fit_many_throughput(model, scheme, faces, jobs, fit_many_faces) if jobs else None
-    out["fit_many_faces_per_s"] = many["faces_per_s"] if many else {}
-    out["fit_many_startup_s"] = many["startup_s"] if many else {}
-    out["fit_many_cpu_ms_per_face"] = many["cpu_ms_per_face"] if many else {}
-    out["fit_many_faces"] = many["faces"] if many else 0
+    many = (fit_many_throughput(model, scheme, faces, jobs, fit_many_faces) if jobs else
+            {"faces_per_s": {}, "startup_s": {}, "cpu_ms_per_face": {}, "faces": 0})
+    out.update({f"fit_many_{k}": v for k, v in many.items()})
     with one_cpu():  # eos timed as the fits are
         eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
     for key in _EOS_KEYS:

@@ -496,6 +496,17 @@ def _load_average() -> float | None:
         return None
 
 
+def collecting(warn: Callable[[str], None] | None) -> tuple[list[str], Callable[[str], None]]:
+    """A list of warning lines and a function that appends a line to it and passes it on to ``warn``."""
+    lines: list[str] = []
+
+    def collect(msg: str) -> None:
+        lines.append(msg)
+        if warn is not None:
+            warn(msg)
+    return lines, collect
+
+
 @dataclass(frozen=True, eq=False)
 class EvaluationResult:
     """Records of a run (ordered by face, then configuration) and their summary."""
@@ -518,13 +529,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     model = model if model is not None else load_model()
     scheme = get_scheme(config.landmarks, model)
     configs = fit_configs(config)
-    warnings_: list[str] = []
-
-    def _warn(msg: str) -> None:
-        warnings_.append(msg)
-        if warn is not None:
-            warn(msg)
-
+    warnings_, _warn = collecting(warn)
     muct_info = None
     tasks: list[tuple]
     if config.data == "synthetic":
@@ -612,10 +617,6 @@ def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
     return out
 
 
-def _select(records, **kw):
-    return [r for r in records if all(getattr(r, k) == v for k, v in kw.items())]
-
-
 def _pct_lower(a, b):
     """How much lower ``b`` is than ``a``, in percent of ``a``."""
     if a is None or b is None or a == 0:
@@ -627,27 +628,23 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
     """Main table, sweeps and comparison of a set of records (all faces, or one group)."""
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
-    main = {}
-    for v in config.variants:
-        c = FitConfig.make(v, config.lambda_t, config.lambda_c, noise)
-        main[v] = _stats([r for r in records if r.config == c], synthetic)
 
-    def stats_at(v, lt, lc, s):
-        return _stats([r for r in records if r.config == FitConfig.make(v, lt, lc, s)], synthetic)
+    def at(v, lt=config.lambda_t, lc=config.lambda_c, s=noise) -> list:
+        c = FitConfig.make(v, lt, lc, s)
+        return [r for r in records if r.config == c]
 
+    main = {v: _stats(at(v), synthetic) for v in config.variants}
     sweeps: dict = {}
     if config.sweeps:
-        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **stats_at(v, lt, config.lambda_c, noise))
-                                  for lt in config.lambda_t_sweep] for v in LAMBDA_T_SWEEP_VARIANTS}
-        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **stats_at(v, config.lambda_t, lc, noise))
-                                  for lc in config.lambda_c_sweep] for v in LAMBDA_C_SWEEP_VARIANTS}
+        sweeps["lambda_t"] = {v: [dict(lambda_t=x, **_stats(at(v, lt=x), synthetic)) for x in config.lambda_t_sweep]
+                              for v in LAMBDA_T_SWEEP_VARIANTS}
+        sweeps["lambda_c"] = {v: [dict(lambda_c=x, **_stats(at(v, lc=x), synthetic)) for x in config.lambda_c_sweep]
+                              for v in LAMBDA_C_SWEEP_VARIANTS}
         if synthetic:
-            sweeps["noise"] = {v: [dict(noise_px=x, **stats_at(v, config.lambda_t, config.lambda_c, x))
-                                   for x in config.noise_sweep] for v in NOISE_SWEEP_VARIANTS}
-    first = records[0].variant if records else None
-    return {"faces": [r.face_name for r in records if r.variant == first and r.config == FitConfig.make(
-                first, config.lambda_t, config.lambda_c, noise)] if records else [],
-            "variants": main, "sweeps": sweeps, "comparison": _comparison(records, config, main, noise)}
+            sweeps["noise"] = {v: [dict(noise_px=x, **_stats(at(v, s=x), synthetic)) for x in config.noise_sweep]
+                               for v in NOISE_SWEEP_VARIANTS}
+    return {"faces": [r.face_name for r in at(records[0].variant)] if records else [], "variants": main,
+            "sweeps": sweeps, "comparison": _comparison(main, at, synthetic)}
 
 
 def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
@@ -668,18 +665,14 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
     return out
 
 
-def _per_face(records, config, variant, noise):
-    c = FitConfig.make(variant, config.lambda_t, config.lambda_c, noise)
-    return {r.face: r for r in records if r.config == c}
-
-
-def _comparison(records, config, main, noise) -> dict:
-    """The paper's headline comparison DLT-S-λ vs A6-WP (and the issue's targets)."""
+def _comparison(main: dict, at: Callable[[str], list], synthetic: bool) -> dict:
+    """The paper's headline comparison DLT-S-λ vs A6-WP (``at(variant)``: its main records) and, on
+    synthetic faces, the variant of lowest ``vertex_mse``."""
     out: dict = {}
     if "DLT-S-lambda" in main and "A6-WP" in main:
         ours, base = main["DLT-S-lambda"], main["A6-WP"]
-        a = _per_face(records, config, "A6-WP", noise)
-        b = _per_face(records, config, "DLT-S-lambda", noise)
+        a = {r.face: r for r in at("A6-WP")}
+        b = {r.face: r for r in at("DLT-S-lambda")}
         both = [i for i in a if i in b and a[i].ok and b[i].ok]
         out["dlt_s_lambda_vs_a6_wp"] = {
             "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),
@@ -689,7 +682,7 @@ def _comparison(records, config, main, noise) -> dict:
             "faces_compared": len(both),
             "paper": {"mse": [98.95, 9.42], "e_flip": [19.68, 1.05]},
         }
-    if config.data == "synthetic":
+    if synthetic:
         vm = {v: s.get("vertex_mse") for v, s in main.items() if s.get("vertex_mse") is not None}
         out["lowest_vertex_mse"] = min(vm, key=lambda v: vm[v]) if vm else None
     return out
