@@ -244,30 +244,13 @@ class _AflwWorker:
 
 
 def _timed(fn) -> tuple[Any, float, str | None]:
-    """``(value or None, CPU ms, error)`` of ``fn()`` (an AFLW rotation, or a fit's result)."""
+    """``(fn() or None, CPU ms, error message or None)``."""
     t0 = time.process_time()
     try:
-        R = fn()
-        err = None if R is not None else "no head pose"
+        out, err = fn(), None
     except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
-        R, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
-    return R, 1000.0 * (time.process_time() - t0), err
-
-
-def _candidefit_pose(worker: _AflwWorker, landmarks, size, variant):
-    res = worker.fitters.fit_landmarks(landmarks, "ibug68", image_size=size, method=variant)
-    R = aflw_pose_of_result(res)
-    return None if R is None else (R, res)
-
-
-def _candidefit_record(face: AflwFace, set_name: str, variant: str, out, ms: float, err) -> PoseRecord:
-    """The record of a candidefit fit (``out``: its AFLW rotation and result, or None), with the
-    pose's standard errors and whether it carries ``pose_unreliable``."""
-    if out is None:
-        return _record(face, set_name, variant, None, ms, err)
-    R, res = out
-    return replace(_record(face, set_name, variant, R, ms, err), se=res.pose.standard_errors,
-                   warned=any(w.code == "pose_unreliable" for w in res.warnings))
+        out, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return out, 1000.0 * (time.process_time() - t0), err
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
@@ -284,13 +267,18 @@ def _pnp_pose(worker: _AflwWorker, landmarks, size):
     return None if R is None else aflw_rotation_from_camera(R)
 
 
-def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err) -> PoseRecord:
+def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=None) -> PoseRecord:
+    """The record of AFLW rotation ``R`` (None: ``err``, or no head pose); of a candidefit fit
+    ``res`` also the pose's standard errors and whether it carries ``pose_unreliable``."""
     p = face.pose
     rec = PoseRecord(p.id, p.yaw, p.pitch, p.roll, set_name, method, ms)
     if R is None:
-        return replace(rec, error=err)
+        return replace(rec, error=err or "no head pose")
     yaw, pitch, roll = aflw_angles(R)
-    return replace(rec, yaw=yaw, pitch=pitch, roll=roll, geodesic_deg=geodesic_deg(R, p.rotation))
+    rec = replace(rec, yaw=yaw, pitch=pitch, roll=roll, geodesic_deg=geodesic_deg(R, p.rotation))
+    if res is None:
+        return rec
+    return replace(rec, se=res.pose.standard_errors, warned=any(w.code == "pose_unreliable" for w in res.warnings))
 
 
 def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
@@ -298,8 +286,9 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
     out = []
     for s, lm in face.landmarks.items():
         for v in worker.variants:
-            timed = _timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))
-            out.append(_candidefit_record(face, s, v, *timed))
+            res, ms, err = _timed(lambda v=v, lm=lm: worker.fitters.fit_landmarks(lm, "ibug68", image_size=size,
+                                                                                method=v))
+            out.append(_record(face, s, v, None if res is None else aflw_pose_of_result(res), ms, err, res))
         if "eos" in worker.baselines:
             out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
         if "solvepnp" in worker.baselines:
