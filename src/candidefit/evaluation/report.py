@@ -17,10 +17,15 @@ import numpy as np
 
 from candidefit.util.atomic import atomic_path, write_file
 
-__all__ = ["main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots", "plot_lambda_t",
-           "plot_lambda_c", "plot_noise", "plot_per_face", "records_csv", "write_report", "muct_tables",
+__all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
+           "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
            "table_csv", "json_text", "write_texts", "write_run"]
+
+
+#: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
+SWEEPS = {"lambda_t": ("lambda_t", "λ_t sweep", True, False), "lambda_c": ("lambda_c", "λ_c sweep", False, True),
+          "noise": ("noise_px", "Noise sweep", False, False)}
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -78,7 +83,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
     synthetic = summary["data"] == "synthetic"
     out = {}
-    for name, key in (("lambda_t", "lambda_t"), ("lambda_c", "lambda_c"), ("noise", "noise_px")):
+    for name, (key, *_) in SWEEPS.items():
         per = summary.get("sweeps", {}).get(name)
         if not per:
             continue
@@ -167,7 +172,10 @@ def plot_boxplots(records, summary: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _sweep_plot(summary, name, key, path, xlog, with_subsets):
+def plot_sweep(summary: dict, name: str, path: Path) -> Path:
+    """One sweep of :data:`SWEEPS` against its values: MSE (with the noise floor), mean ``E_flip``,
+    the fraction of faces with a flip, vertex MSE on synthetic faces (and the number of subsets)."""
+    key, _, xlog, with_subsets = SWEEPS[name]
     plt = _plt()
     groups = _groups(summary)
     if groups == [None]:
@@ -177,10 +185,9 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     synthetic = summary["data"] == "synthetic"
     n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
-    ax_i = 0
+    free = iter(axes)
     if with_subsets:
-        ax = axes[ax_i]
-        ax_i += 1
+        ax = next(free)
         items = next(iter(per.values()))
         ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
                                             for it in items], "o-k")
@@ -188,9 +195,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"), ("e_flip_trial_fraction", "faces with a flip")]
     if synthetic:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
-    for metric, title in panels:
-        ax = axes[ax_i]
-        ax_i += 1
+    for (metric, title), ax in zip(panels, free, strict=True):
         for v, items in per.items():
             xs = [it[key] for it in items]
             ys = [np.nan if it[metric] is None else it[metric] for it in items]
@@ -212,21 +217,6 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     axes[-1].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
-
-
-def plot_lambda_t(summary: dict, path: Path) -> Path:
-    """The λ_t sweep: MSE, mean ``E_flip``, fraction of faces with a flip (and vertex MSE)."""
-    return _sweep_plot(summary, "lambda_t", "lambda_t", path, True, False)
-
-
-def plot_lambda_c(summary: dict, path: Path) -> Path:
-    """The λ_c sweep: number of subsets, MSE, ``E_flip`` (and vertex MSE)."""
-    return _sweep_plot(summary, "lambda_c", "lambda_c", path, False, True)
-
-
-def plot_noise(summary: dict, path: Path) -> Path:
-    """MSE (with the noise floor), ``E_flip`` and vertex MSE against the pixel noise."""
-    return _sweep_plot(summary, "noise", "noise_px", path, False, False)
 
 
 def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S", "DLT-S-lambda")) -> Path:
@@ -372,8 +362,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
                                  [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
                                    f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
                   "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
-    for name in ("lambda_t", "lambda_c", "noise"):
-        title = {"lambda_t": "λ_t sweep", "lambda_c": "λ_c sweep", "noise": "Noise sweep"}[name]
+    for name, (_, title, *_) in SWEEPS.items():
         tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
         if not any(t for _, t in tables):
             continue
@@ -415,9 +404,9 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
     figures = {"boxplots": partial(plot_boxplots, recs, s)}
     if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
         figures["per_face"] = partial(plot_per_face, recs, s)
-    for name, fn in (("lambda_t", plot_lambda_t), ("lambda_c", plot_lambda_c), ("noise", plot_noise)):
+    for name in SWEEPS:
         if s.get("sweeps", {}).get(name):
-            figures[name] = partial(fn, s)
+            figures[name] = partial(plot_sweep, s, name)
     return write_run(out_dir, figures, lambda plots: markdown_report(s, plots, command), s, records_csv(recs))
 
 
