@@ -30,11 +30,12 @@ from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
+from candidefit.util.paths import shared_dir
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
 __all__ = ["VARIANTS", "LAMBDA_T_SWEEP", "LAMBDA_C_SWEEP", "NOISE_SWEEP", "FitConfig", "FitRecord", "EvaluationConfig",
            "EvaluationResult", "RealFace", "real_faces", "fit_configs", "checked_variants", "evaluate_face",
-           "run_evaluation", "summarise", "estimable_counts", "default_images_dir", "REAL_GROUPS"]
+           "run_evaluation", "summarise", "estimable_counts", "REAL_GROUPS"]
 
 #: The paper's variants, in the issue's order.
 VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
@@ -47,13 +48,6 @@ NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
 DATA_KINDS = ("synthetic", "real", "muct")
 #: The groups of real faces, in report order.
 REAL_GROUPS = ("annotated", "dlib")
-
-
-def default_images_dir() -> Path:
-    """``../shared/images`` relative to the repository root."""
-    from candidefit.util.paths import shared_dir
-
-    return shared_dir() / "images"
 
 
 # --- Configuration --------------------------------------------------------------------------------
@@ -83,7 +77,7 @@ class EvaluationConfig:
     their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
     ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
     table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
-    :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
+    ``../shared/images``) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
     :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
     ``frontal``) and ``faces`` (the first N) for MUCT data."""
 
@@ -129,7 +123,7 @@ class EvaluationConfig:
         names = checked_variants(self.variants)
         images = self.images
         if self.data == "real":
-            images = Path(images) if images is not None else default_images_dir()
+            images = Path(images) if images is not None else shared_dir() / "images"
             if not images.is_dir():
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
@@ -292,24 +286,24 @@ def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
     return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
 
 
-def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
-                        d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
-    extra = _params_of(res) if with_params else {}
-    if face is not None:
-        used = model.used_vertices
-        extra["vertex_mse"] = vertex_mse(res.mesh.v_hat[used], face.v_true[used])
-        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2)))
-        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2)))
-        extra["noise_floor"] = noise_floor(face, scheme, landmarks)
-        extra["neutral_vertex_mse"] = vertex_mse(model.vertices[used], face.v_true[used])
-    g = res.diagnostics
-    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip),
-                     e_flipw=float(g.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
-                     estimated_shape_units=len(res.parameters.estimated_shape),
-                     shape_subsets=len(res.parameters.shape_subsets),
-                     animation_subsets=len(res.parameters.animation_subsets),
-                     time_ms=1000.0 * elapsed, iterations=int(res.diagnostics.iterations),
-                     converged=bool(g.converged), **extra)
+def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landmarks: np.ndarray) -> dict:
+    """A fit of a synthetic face against its ground truth: vertex MSE (and the mean face's), the
+    parameter errors as vertex displacement, the noise floor of ``landmarks``."""
+    used = model.used_vertices
+    d_s, d_a = max_displacement(model.S, model.n_vertices), max_displacement(model.A, model.n_vertices)
+    return {"vertex_mse": vertex_mse(res.mesh.v_hat[used], face.v_true[used]),
+            "shape_param_rmse": float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2))),
+            "animation_param_rmse": float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2))),
+            "noise_floor": noise_floor(face, scheme, landmarks),
+            "neutral_vertex_mse": vertex_mse(model.vertices[used], face.v_true[used])}
+
+
+def _record_from_result(base: dict, res, elapsed: float, extra: dict) -> FitRecord:
+    g, p = res.diagnostics, res.parameters
+    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
+                     estimated_animation_units=len(p.estimated_animation), estimated_shape_units=len(p.estimated_shape),
+                     shape_subsets=len(p.shape_subsets), animation_subsets=len(p.animation_subsets),
+                     time_ms=1000.0 * elapsed, iterations=int(g.iterations), converged=bool(g.converged), **extra)
 
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
@@ -320,12 +314,10 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
     synthetic = not isinstance(face, RealFace)
     name = f"synthetic-{index:04d}" if synthetic else face.name
     group = "synthetic" if synthetic else face.group
-    d_s = max_displacement(model.S, model.n_vertices) if synthetic else None
-    d_a = max_displacement(model.A, model.n_vertices) if synthetic else None
     out = []
     for c in configs:
         base: dict[str, Any] = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
-                    lambda_c=c.lambda_c, noise_px=c.noise_px)
+                                    lambda_c=c.lambda_c, noise_px=c.noise_px)
         landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
         kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
         if synthetic:  # the contour treatment that matches how the jaw points were made
@@ -335,8 +327,10 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
             res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,  # the paper's units
                       lambda_c=c.lambda_c, experiment=Experiment(untied_units=True), **kw)
             elapsed = time.perf_counter() - t0
-            rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
-                                      d_s, d_a, elapsed, with_params)
+            extra = _params_of(res) if with_params else {}
+            if synthetic:
+                extra.update(_truth_metrics(res, face, model, scheme, landmarks))
+            rec = _record_from_result(base, res, elapsed, extra)
         except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
             rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
