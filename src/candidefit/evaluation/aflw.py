@@ -4,7 +4,6 @@ AFLW2000-3D's ground truth (protocol and columns: docs/research/evaluation.md)."
 from __future__ import annotations
 
 import json
-import math
 import struct
 import time
 from collections.abc import Callable, Sequence
@@ -30,7 +29,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
-from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting
+from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, stat
 from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
@@ -325,10 +324,6 @@ def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str
 # Metrics
 # ------------------------------------------------------------------------------------------
 
-def _f(x) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
 def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
     ok = [r for r in recs if r.ok]
     return {"yaw": angle_error_deg([r.yaw for r in ok], [r.yaw_gt for r in ok]),
@@ -367,7 +362,7 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
     frontal = {k: v[e["abs_yaw_gt"] < YAW_BINS[0][1]] for k, v in e.items()}
-    out["pitch_bias_frontal_deg"] = _f(float(np.mean(frontal["pitch"]))) if frontal["pitch"].size else None
+    out["pitch_bias_frontal_deg"] = stat(np.mean, frontal["pitch"])
     out["faces"] = len(recs)
     out["no_pose"] = int(sum(not r.ok for r in recs))
     out["errors"] = sorted({r.error for r in recs if r.error})[:5]
@@ -376,7 +371,7 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
         last = k == len(YAW_BINS) - 1
         sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | last)
         out["bins"][_bin_key(lo, hi)] = _error_stats({a: v[sel] for a, v in e.items()})
-    out["ms_per_face"] = _f(float(np.median([r.ms for r in recs]))) if recs else None
+    out["ms_per_face"] = stat(np.median, [r.ms for r in recs])
     out.update(_uncertainty_stats([r for r in recs if r.ok]))
     return out
 
@@ -502,6 +497,6 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
         ok = [r for r in rows if r["detector"] == name and "error" not in r]
         err = {a: angle_error_deg([r[a] for r in ok], [r[f"{a}_gt"] for r in ok]) for a in ("yaw", "pitch", "roll")}
         per[name] = {"images": sum(r["detector"] == name for r in rows), "posed": len(ok),
-                     "mae_deg": _f(float(np.mean([np.mean(np.abs(v)) for v in err.values()]))) if ok else None,
-                     "geodesic_median_deg": _f(float(np.median([r["geodesic_deg"] for r in ok]))) if ok else None}
+                     "mae_deg": stat(np.mean, [np.mean(np.abs(v)) for v in err.values()]) if ok else None,
+                     "geodesic_median_deg": stat(np.median, [r["geodesic_deg"] for r in ok])}
     return {"folder": str(folder), "images": len(images), "detectors": per, "rows": rows}

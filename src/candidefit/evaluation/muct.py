@@ -17,7 +17,7 @@ from candidefit.evaluation.consistency import (
     rig_consistency,
 )
 from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
-from candidefit.evaluation.protocol import _pct_lower, estimable_counts
+from candidefit.evaluation.protocol import _pct_lower, estimable_counts, stat
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "muct_targets", "variant_stats", "fit_params"]
 
@@ -33,16 +33,16 @@ DEFAULT_VARIANT = "DLT-S-lambda"
 WORST_FACES = 5
 
 
+def _p90(x: np.ndarray) -> float:
+    return float(np.percentile(x, 90))
+
+
 def _mode(values):
     vals = [v for v in values if v is not None]
     if not vals:
         return None
     u, c = np.unique(vals, return_counts=True)
     return int(u[np.argmax(c)])
-
-
-def _f(x):
-    return None if x is None or not np.isfinite(x) else float(x)
 
 
 def variant_stats(recs: Sequence) -> dict:
@@ -55,22 +55,18 @@ def variant_stats(recs: Sequence) -> dict:
     worst = sorted(ok, key=lambda r: (-r.mse_px2, r.face_name))[:WORST_FACES]
     most_folded = sorted((r for r in ok if r.e_flip > 0), key=lambda r: (-r.e_flip, -r.mse_px2, r.face_name))
     return {"faces": len(recs), "failed": len(recs) - len(ok), "errors": sorted({r.error for r in recs if not r.ok}),
-            "mse_px2": _f(mse.mean()) if mse.size else None, "mse_px2_median": _f(np.median(mse)) if mse.size else None,
-            "mse_px2_p90": _f(np.percentile(mse, 90)) if mse.size else None,
-            "e_flip_mean": _f(flips.mean()) if flips.size else None,
-            "e_flip_median": _f(np.median(flips)) if flips.size else None,
-            "e_flip_p90": _f(np.percentile(flips, 90)) if flips.size else None,
-            "e_flip_max": int(flips.max()) if flips.size else None,
-            "e_flip_trial_fraction": _f(np.mean(flips > 0)) if flips.size else None,
-            "fold_free_fraction": _f(np.mean(flips == 0)) if flips.size else None,
+            "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "mse_px2_p90": stat(_p90, mse),
+            "e_flip_mean": stat(np.mean, flips), "e_flip_median": stat(np.median, flips),
+            "e_flip_p90": stat(_p90, flips), "e_flip_max": int(flips.max()) if flips.size else None,
+            "e_flip_trial_fraction": stat(np.mean, flips > 0), "fold_free_fraction": stat(np.mean, flips == 0),
             "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
             "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}
                                   for r in most_folded[:WORST_FACES]],
             "estimated_animation_units": _mode([r.estimated_animation_units for r in ok]),
             "estimated_shape_units": _mode([r.estimated_shape_units for r in ok]),
             "no_pose": int(sum(r.yaw is not None and not np.isfinite(r.yaw) for r in ok)),
-            "time_ms_median": _f(np.median([r.time_ms for r in ok])) if ok else None,
-            "converged_fraction": _f(np.mean([bool(r.converged) for r in ok])) if ok else None}
+            "time_ms_median": stat(np.median, [r.time_ms for r in ok]),
+            "converged_fraction": stat(np.mean, [bool(r.converged) for r in ok])}
 
 
 def _parts(face_name: str) -> MuctName:

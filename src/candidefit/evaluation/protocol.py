@@ -559,16 +559,11 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
 
 # --- Summaries ------------------------------------------------------------------------------------
 
-def _mean(x):
-    return float(np.mean(x)) if len(x) else None
-
-
-def _median(x):
-    return float(np.median(x)) if len(x) else None
-
-
-def _max(x):
-    return float(np.max(x)) if len(x) else None
+def stat(fn: Callable, values) -> float | None:
+    """``fn`` of ``values`` as a float; None without values or for a non-finite result."""
+    x = np.asarray(values, dtype=float)
+    y = float(fn(x)) if x.size else math.nan
+    return y if math.isfinite(y) else None
 
 
 def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
@@ -577,24 +572,24 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
     flips = np.array([r.e_flip for r in ok], dtype=float)
     flipw = [r.e_flipw for r in ok]
     first = ok[0] if ok else None
-    d = {"faces": len(recs), "failed": len(recs) - len(ok),
-         "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
-         "mse_px2": _mean(mse), "mse_px2_median": _median(mse), "e_flip_mean": _mean(flips),
-         "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": _mean(flips > 0),
-         "e_flipw_mean": _mean(flipw), "e_flipw_max": _max(flipw), "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
-         **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
-                                                 "animation_subsets")},
-         "time_ms_median": _median([r.time_ms for r in ok]),
-         "converged_fraction": _mean([bool(r.converged) for r in ok])}
+    d: dict[str, Any] = {
+        "faces": len(recs), "failed": len(recs) - len(ok),
+        "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
+        "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "e_flip_mean": stat(np.mean, flips),
+        "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": stat(np.mean, flips > 0),
+        "e_flipw_mean": stat(np.mean, flipw), "e_flipw_max": stat(np.max, flipw),
+        "e_flipw_trial_fraction": stat(np.mean, np.array(flipw) > 0),
+        **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
+                                                "animation_subsets")},
+        "time_ms_median": stat(np.median, [r.time_ms for r in ok]),
+        "converged_fraction": stat(np.mean, [bool(r.converged) for r in ok])}
     if synthetic:
-        floor = [r.noise_floor for r in ok]
-        d["noise_floor"] = _mean(floor)
+        d["noise_floor"] = stat(np.mean, [r.noise_floor for r in ok])
         d["mse_to_noise_floor"] = (d["mse_px2"] / d["noise_floor"]) if ok and d["noise_floor"] else None
-        d["vertex_mse"] = _mean([r.vertex_mse for r in ok])
-        d["vertex_mse_median"] = _median([r.vertex_mse for r in ok])
-        d["neutral_vertex_mse"] = _mean([r.neutral_vertex_mse for r in ok])
-        d["shape_param_rmse"] = _mean([r.shape_param_rmse for r in ok])
-        d["animation_param_rmse"] = _mean([r.animation_param_rmse for r in ok])
+        d["vertex_mse"] = stat(np.mean, [r.vertex_mse for r in ok])
+        d["vertex_mse_median"] = stat(np.median, [r.vertex_mse for r in ok])
+        for k in ("neutral_vertex_mse", "shape_param_rmse", "animation_param_rmse"):
+            d[k] = stat(np.mean, [getattr(r, k) for r in ok])
     return d
 
 
