@@ -164,11 +164,6 @@ def _sfm_mean(path: Path) -> np.ndarray:
     return np.frombuffer(data, "<f4", rows, 12).astype(np.float64).reshape(-1, 3)
 
 
-def _pnp_camera(image_size) -> np.ndarray:
-    w, h = image_size
-    return np.array([[float(w), 0.0, (w - 1) / 2.0], [0.0, float(w), (h - 1) / 2.0], [0.0, 0.0, 1.0]])
-
-
 def _pnp_solution(cv2, X, x, K, guess=None):
     """``(R, reprojection rms)`` of one solvePnP call, None when it fails or puts a point behind the camera."""
     try:
@@ -201,7 +196,8 @@ def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -
     use = np.all(np.isfinite(points3d), axis=1) & np.all(np.isfinite(landmarks), axis=1)
     X = np.ascontiguousarray(points3d[use], dtype=np.float64)
     x = np.ascontiguousarray(landmarks[use], dtype=np.float64)
-    K = _pnp_camera(image_size)
+    w, h = image_size
+    K = np.array([[float(w), 0.0, (w - 1) / 2.0], [0.0, float(w), (h - 1) / 2.0], [0.0, 0.0, 1.0]])
     plain = _pnp_solution(cv2, X, x, K)
     if plain is not None:
         return plain[0]

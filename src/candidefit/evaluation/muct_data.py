@@ -248,18 +248,13 @@ def mirror_face(face: MuctFace) -> MuctFace:
     return MuctFace(name, replace(i, mirrored=not i.mirrored), face.line, face.tag, lm)
 
 
-def _order_key(face: MuctFace):
-    i = face.info
-    return (i.subject, i.session, i.mark, i.camera, i.mirrored)
-
-
 def select_faces(faces: Iterable[MuctFace], subset: str = "all", n: int | None = None) -> list[MuctFace]:
     """The faces of ``subset`` (``all``, or ``frontal``: camera ``a``, not mirrored) ordered by
     subject, session, camera, original before mirror; the first ``n`` if given."""
     if subset not in MUCT_SUBSETS:
         raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {subset!r}", param="subset")
     out = [f for f in faces if subset == "all" or (f.info.camera == "a" and not f.info.mirrored)]
-    out.sort(key=_order_key)
+    out.sort(key=lambda f: (*f.info.view, f.info.mirrored))
     return out if n is None else out[:n]
 
 

@@ -479,14 +479,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     return out
 
 
-def _muct_records(records, summary):
-    return {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
-
-
 def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
     """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
     plt = _plt()
-    per = _muct_records(records, summary)
+    per = {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
     for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
         data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
