@@ -124,13 +124,7 @@ def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
     """The 68 iBUG points (68, 3) of the Surrey Face Model's mean shape (model units: mm): the
     vertices of ``ibug_to_sfm.txt``, the jaw (1-8, 10-17) on ``sfm_model_contours.json``'s outline
     (:func:`_jaw_vertices`); NaN for the two inner mouth corners (61, 65), which have no vertex.
-    Read without eos (:func:`_sfm_mean`, the mapping's TOML): solvePnP needs only OpenCV.
-
-    Raises
-    ------
-    InputError
-        A missing or malformed model file (naming it).
-    """
+    Read without eos: solvePnP needs only OpenCV. InputError naming a missing or malformed file."""
     import tomllib
 
     eos_dir = Path(eos_dir)
@@ -183,12 +177,9 @@ def _pnp_solution(cv2, X, x, K, guess=None):
 
 def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -> np.ndarray | None:
     """The camera rotation (model to OpenCV camera) of OpenCV's ``solvePnP`` (iterative) of the
-    finite ``points3d`` (mm) to ``landmarks``, focal length = image width.
-
-    The plain call first; when it fails or puts the face behind the camera (it does on most AFLW
-    faces), restarted from the head yaws :data:`PNP_RESTART_YAWS` at the distance the landmarks'
-    spread gives, and the in-front solution of least reprojection error kept. None when none is.
-    """
+    finite ``points3d`` (mm) to ``landmarks``, focal length = image width; where the plain call puts
+    the face behind the camera, the in-front solution of least reprojection error of the restarts
+    from :data:`PNP_RESTART_YAWS`, None when there is none."""
     import cv2
 
     from candidefit.geometry.rotations import axis_angle_from_euler
@@ -348,12 +339,9 @@ def _bin_key(lo: float, hi: float) -> str:
 
 
 def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
-    """The measures of one method in one landmark set (module docstring): ``yaw_mae_deg``,
-    ``pitch_mae_deg``, ``roll_mae_deg``, ``mae_deg``, ``geodesic_median_deg``, ``geodesic_p95_deg``,
-    ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, ``bins`` (per |yaw| bin the same and its
-    ``pitch_bias_deg``, the mean signed pitch error), ``ms_per_face`` (median CPU ms), ``faces``,
-    ``no_pose`` and ``errors``; for candidefit's methods also ``se_coverage`` and ``warned``
-    (:func:`_uncertainty_stats`)."""
+    """The measures of one method in one landmark set (docs/research/evaluation.md): the angle
+    MAEs, geodesic median and p95, ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, the same
+    per |yaw| bin in ``bins``, ``ms_per_face``, ``no_pose``, and :func:`_uncertainty_stats`."""
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
@@ -413,13 +401,8 @@ def summarise_aflw(records: Sequence[PoseRecord], config: AflwConfig, baselines,
 
 def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
              warn: Callable[[str], None] | None = None) -> tuple[dict, list[PoseRecord]]:
-    """Run the evaluation: ``(summary, records)``.
-
-    Raises
-    ------
-    InputError
-        A bad option, or a missing or malformed AFLW folder or file (naming it and the line).
-    """
+    """Run the evaluation: ``(summary, records)``; InputError for a bad option, or a missing or
+    malformed AFLW folder or file (naming it and the line)."""
     config = config.validated()
     warnings_, _warn = collecting(warn)
     t0 = time.perf_counter()

@@ -41,15 +41,9 @@ def skip_row(skipped: list[SkippedRow], warn: Callable[[str], None], path, line:
 def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the header",
              hint: str = "") -> tuple[dict[str, int], Iterator[tuple[int, list[str] | None, str | None]]]:
     """``(column of each header name, rows)`` of a CSV file whose header has ``required``: each
-    non-blank row as ``(line, cells, None)``, or with why it is no row (malformed CSV: ``cells``
-    None; a wrong number of columns).
-
-    Raises
-    ------
-    InputError
-        Naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or a
-        required column missing (``"{header} lacks the column(s) …{hint}"``).
-    """
+    non-blank row as ``(line, cells, why it is no row or None)`` (malformed CSV: ``cells`` None).
+    InputError naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or
+    a required column missing (``"{header} lacks the column(s) …{hint}"``)."""
     data = read_regular_file(path, LANDMARK_MAX_BYTES, what)  # no FIFO, device, huge file
     try:
         text = data.decode("utf-8-sig")
