@@ -218,7 +218,6 @@ class RealFace:
     landmarks: np.ndarray
     image_size: tuple[int, int] | None
     group: str = "annotated"
-    path: str | None = None
 
 
 @dataclass(frozen=True)
@@ -406,14 +405,14 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
         size = None if image is None else (int(image.shape[1]), int(image.shape[0]))
         if pts.is_file():
             lm = read_landmarks(pts, n_points=scheme.n_points)
-            annotated.append(RealFace(img.name, lm, size, "annotated", str(img)))
+            annotated.append(RealFace(img.name, lm, size, "annotated"))
         if detector is not None and image is not None:
             try:
                 found = select_faces(detector.detect(image), MIN_SCORE_DEFAULT, all_faces=True)
             except InputError as exc:
                 warn(f"no dlib faces from {img}: {exc.message}")
                 found = []
-            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib", str(img))
+            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib")
                          for k, det in enumerate(found)]
     if not annotated:
         raise InputError("images: no annotated photo in the folder (an image with its .pts annotation beside it)",
@@ -463,7 +462,7 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
     faces = select_faces(data.faces, config.subset, config.faces)
     chosen = {f.name for f in faces}
     protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
-    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera, f"{data.path}:{f.line}"),
+    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera),
               f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
     # faces with the same available points share one prepared setup: run them together
     tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
