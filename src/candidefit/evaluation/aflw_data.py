@@ -119,7 +119,6 @@ class AflwPose:
 
     id: str
     index: int
-    image_name: str
     yaw: float
     pitch: float
     roll: float
@@ -162,9 +161,8 @@ def _pose_row(cells, col, line) -> AflwPose:
     if index != int(index) or flag not in (0.0, 1.0):
         raise ValueError("index must be a whole number and in_eval_range_99 0 or 1")
     yaw, pitch, roll = (number(cells, col, f"{a}_deg") for a in ("yaw", "pitch", "roll"))
-    name = cells[col["image_name"]].strip() if "image_name" in col else ""
-    return AflwPose(cells[col["id"]].strip(), int(index), name, yaw, pitch, roll, cells[col["source"]].strip(),
-                    flag == 1.0, line)
+    return AflwPose(cells[col["id"]].strip(), int(index), yaw, pitch, roll, cells[col["source"]].strip(), flag == 1.0,
+                    line)
 
 
 def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
