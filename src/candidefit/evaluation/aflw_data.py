@@ -146,10 +146,9 @@ class AflwFace:
 
 @dataclass(frozen=True, eq=False)
 class AflwData:
-    """What :func:`read_aflw` read: the folder, the faces in every set asked for (by ``index``),
-    the rows skipped, and the number of rows per file."""
+    """What :func:`read_aflw` read: the faces in every set asked for (by ``index``), the rows
+    skipped, and the number of rows per file."""
 
-    folder: Path
     faces: tuple[AflwFace, ...]
     skipped: tuple[SkippedRow, ...]
     rows: dict[str, int]
@@ -220,7 +219,7 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
         faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in sets}, marks[sets[0]][pid][1]))
     if not faces:
         raise InputError("no usable face in the AFLW folder", folder)
-    return AflwData(folder, tuple(faces), tuple(skipped), rows)
+    return AflwData(tuple(faces), tuple(skipped), rows)
 
 
 def protocol_faces(faces: Sequence[AflwFace], n: int | None = None) -> list[AflwFace]:

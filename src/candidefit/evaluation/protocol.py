@@ -507,7 +507,6 @@ class EvaluationResult:
     config: EvaluationConfig
     records: tuple[FitRecord, ...]
     summary: dict
-    wall_time_s: float
 
 
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
@@ -549,11 +548,11 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_
-    summary["wall_time_s"] = wall = time.perf_counter() - t0
+    summary["wall_time_s"] = time.perf_counter() - t0
     if muct_info is not None:  # the machine may be shared: the CPU time of this process and its workers, the load
         summary.update(cpu_time_s=_cpu_seconds() - cpu0, load_average={"start": load0, "end": _load_average()})
         summary["targets"] = muct_targets(summary, records)
-    return EvaluationResult(config, records, summary, wall)
+    return EvaluationResult(config, records, summary)
 
 
 # --- Summaries ------------------------------------------------------------------------------------
