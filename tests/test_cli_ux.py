@@ -505,8 +505,7 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
 
     worker.fitters.fit_landmarks = slow_first
     scheme = get_scheme("ibug68", model)
-    face = RealFace("einstein.jpg", read_landmarks(shared_dir / "images" / "einstein.pts"), (817, 1024),
-                    "annotated", "einstein.pts")
+    face = RealFace("einstein.jpg", read_landmarks(shared_dir / "images" / "einstein.pts"), (817, 1024), "annotated")
     configs = fit_configs(EvaluationConfig(data="real", sweeps=False, variants=("A6", "DLT-S-lambda")))
     _, records = _run_task(worker, ("real", 0, face, scheme, None, configs))
     assert [r.variant for r in records] == ["A6", "DLT-S-lambda"] and all(r.ok for r in records)
