@@ -167,12 +167,11 @@ class EvaluationConfig:
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
-        d["images"] = None if self.images is None else str(self.images)
-        d["muct"] = None if self.muct is None else str(self.muct)
-        d["variants"] = list(self.variants)
-        for k in ("lambda_t_sweep", "lambda_c_sweep", "noise_sweep"):
-            d[k] = list(d[k])
+        from candidefit.util.jsonable import to_jsonable
+
+        d = to_jsonable({k: v for k, v in asdict(self).items() if k != "synthetic"})
+        for k in ("images", "muct"):
+            d[k] = None if d[k] is None else str(d[k])
         d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
         return d
 
