@@ -125,7 +125,7 @@ def _allowed(importer: str, imported: str, importer_rank: int) -> bool:
     if src == "devtools":  # the tools sit above everything (cli_reference reads the cli app)
         return True
     if dst is None:  # the top-level package: only the layer above it (cli) may use it
-        return importer_rank > _TOP or importer_rank == _CLI or src is None
+        return importer_rank == _CLI or src is None
     if dst == "cli":
         return importer_rank == _CLI
     dst_rank = _RANK.get(dst, _TOP)
