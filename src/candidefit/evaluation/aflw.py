@@ -1,22 +1,14 @@
-"""``candidefit evaluate aflw2000``: head pose against AFLW2000-3D's ground truth.
-
-Every protocol face (:func:`candidefit.evaluation.aflw_data.protocol_faces`) is fitted, per
-landmark set, by every variant and, on the same landmarks in the same run, by eos (its default
-``fit_shape_and_pose``) and OpenCV's ``solvePnP`` with the Surrey Face Model mean's iBUG points
-(:func:`solvepnp_rotation`); each estimate is converted to AFLW's rotation
-(:mod:`candidefit.evaluation.aflw_data`) and :func:`pose_metrics` measures it. The nine AFLW
-images with ``.mat`` files also go through the photo path (:func:`photo_poses`). A fit without a
-head pose counts as failed (``no_pose``). Protocol and columns: docs/research/evaluation.md.
-"""
+"""``candidefit evaluate aflw2000``: head pose of every variant, eos and solvePnP against
+AFLW2000-3D's ground truth (protocol and columns: docs/research/evaluation.md)."""
 
 from __future__ import annotations
 
 import json
-import math
 import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +29,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
-from candidefit.evaluation.protocol import VARIANTS, checked_variants
+from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, stat
 from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
@@ -132,13 +124,7 @@ def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
     """The 68 iBUG points (68, 3) of the Surrey Face Model's mean shape (model units: mm): the
     vertices of ``ibug_to_sfm.txt``, the jaw (1-8, 10-17) on ``sfm_model_contours.json``'s outline
     (:func:`_jaw_vertices`); NaN for the two inner mouth corners (61, 65), which have no vertex.
-    Read without eos (:func:`_sfm_mean`, the mapping's TOML): solvePnP needs only OpenCV.
-
-    Raises
-    ------
-    InputError
-        A missing or malformed model file (naming it).
-    """
+    Read without eos: solvePnP needs only OpenCV. InputError naming a missing or malformed file."""
     import tomllib
 
     eos_dir = Path(eos_dir)
@@ -172,11 +158,6 @@ def _sfm_mean(path: Path) -> np.ndarray:
     return np.frombuffer(data, "<f4", rows, 12).astype(np.float64).reshape(-1, 3)
 
 
-def _pnp_camera(image_size) -> np.ndarray:
-    w, h = image_size
-    return np.array([[float(w), 0.0, (w - 1) / 2.0], [0.0, float(w), (h - 1) / 2.0], [0.0, 0.0, 1.0]])
-
-
 def _pnp_solution(cv2, X, x, K, guess=None):
     """``(R, reprojection rms)`` of one solvePnP call, None when it fails or puts a point behind the camera."""
     try:
@@ -196,12 +177,9 @@ def _pnp_solution(cv2, X, x, K, guess=None):
 
 def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -> np.ndarray | None:
     """The camera rotation (model to OpenCV camera) of OpenCV's ``solvePnP`` (iterative) of the
-    finite ``points3d`` (mm) to ``landmarks``, focal length = image width.
-
-    The plain call first; when it fails or puts the face behind the camera (it does on most AFLW
-    faces), restarted from the head yaws :data:`PNP_RESTART_YAWS` at the distance the landmarks'
-    spread gives, and the in-front solution of least reprojection error kept. None when none is.
-    """
+    finite ``points3d`` (mm) to ``landmarks``, focal length = image width; where the plain call puts
+    the face behind the camera, the in-front solution of least reprojection error of the restarts
+    from :data:`PNP_RESTART_YAWS`, None when there is none."""
     import cv2
 
     from candidefit.geometry.rotations import axis_angle_from_euler
@@ -209,7 +187,8 @@ def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -
     use = np.all(np.isfinite(points3d), axis=1) & np.all(np.isfinite(landmarks), axis=1)
     X = np.ascontiguousarray(points3d[use], dtype=np.float64)
     x = np.ascontiguousarray(landmarks[use], dtype=np.float64)
-    K = _pnp_camera(image_size)
+    w, h = image_size
+    K = np.array([[float(w), 0.0, (w - 1) / 2.0], [0.0, float(w), (h - 1) / 2.0], [0.0, 0.0, 1.0]])
     plain = _pnp_solution(cv2, X, x, K)
     if plain is not None:
         return plain[0]
@@ -231,59 +210,33 @@ class _AflwWorker:
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
-        self._fitters: Any = None
-        self._eos: Any = None
-        self._sfm: np.ndarray | None = None
         self.warmed = False
 
-    @property
+    @cached_property
     def fitters(self):
-        if self._fitters is None:
-            from candidefit.fit.fitter import Fitters
+        from candidefit.fit.fitter import Fitters
 
-            self._fitters = Fitters(self.model)
-        return self._fitters
+        return Fitters(self.model)
 
-    @property
+    @cached_property
     def eos(self):
-        if self._eos is None:
-            from candidefit.evaluation.bench import eos_setup
+        from candidefit.evaluation.bench import eos_setup
 
-            self._eos = eos_setup(self.eos_dir)
-        return self._eos
+        return eos_setup(self.eos_dir)
 
-    @property
+    @cached_property
     def sfm(self) -> np.ndarray:
-        if self._sfm is None:
-            self._sfm = sfm_ibug_points(self.eos_dir)
-        return self._sfm
+        return sfm_ibug_points(self.eos_dir)
 
 
 def _timed(fn) -> tuple[Any, float, str | None]:
-    """``(value or None, CPU ms, error)`` of ``fn()`` (an AFLW rotation, or a fit's result)."""
+    """``(fn() or None, CPU ms, error message or None)``."""
     t0 = time.process_time()
     try:
-        R = fn()
-        err = None if R is not None else "no head pose"
+        out, err = fn(), None
     except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
-        R, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
-    return R, 1000.0 * (time.process_time() - t0), err
-
-
-def _candidefit_pose(worker: _AflwWorker, landmarks, size, variant):
-    res = worker.fitters.fit_landmarks(landmarks, "ibug68", image_size=size, method=variant)
-    R = aflw_pose_of_result(res)
-    return None if R is None else (R, res)
-
-
-def _candidefit_record(face: AflwFace, set_name: str, variant: str, out, ms: float, err) -> PoseRecord:
-    """The record of a candidefit fit (``out``: its AFLW rotation and result, or None), with the
-    pose's standard errors and whether it carries ``pose_unreliable``."""
-    if out is None:
-        return _record(face, set_name, variant, None, ms, err)
-    R, res = out
-    return replace(_record(face, set_name, variant, R, ms, err), se=res.pose.standard_errors,
-                   warned=any(w.code == "pose_unreliable" for w in res.warnings))
+        out, err = None, f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return out, 1000.0 * (time.process_time() - t0), err
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
@@ -300,13 +253,18 @@ def _pnp_pose(worker: _AflwWorker, landmarks, size):
     return None if R is None else aflw_rotation_from_camera(R)
 
 
-def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err) -> PoseRecord:
+def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=None) -> PoseRecord:
+    """The record of AFLW rotation ``R`` (None: ``err``, or no head pose); of a candidefit fit
+    ``res`` also the pose's standard errors and whether it carries ``pose_unreliable``."""
     p = face.pose
     rec = PoseRecord(p.id, p.yaw, p.pitch, p.roll, set_name, method, ms)
     if R is None:
-        return replace(rec, error=err)
+        return replace(rec, error=err or "no head pose")
     yaw, pitch, roll = aflw_angles(R)
-    return replace(rec, yaw=yaw, pitch=pitch, roll=roll, geodesic_deg=geodesic_deg(R, p.rotation))
+    rec = replace(rec, yaw=yaw, pitch=pitch, roll=roll, geodesic_deg=geodesic_deg(R, p.rotation))
+    if res is None:
+        return rec
+    return replace(rec, se=res.pose.standard_errors, warned=any(w.code == "pose_unreliable" for w in res.warnings))
 
 
 def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
@@ -314,8 +272,9 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
     out = []
     for s, lm in face.landmarks.items():
         for v in worker.variants:
-            timed = _timed(lambda v=v, lm=lm: _candidefit_pose(worker, lm, size, v))
-            out.append(_candidefit_record(face, s, v, *timed))
+            res, ms, err = _timed(lambda v=v, lm=lm: worker.fitters.fit_landmarks(lm, "ibug68", image_size=size,
+                                                                                method=v))
+            out.append(_record(face, s, v, None if res is None else aflw_pose_of_result(res), ms, err, res))
         if "eos" in worker.baselines:
             out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
         if "solvepnp" in worker.baselines:
@@ -352,10 +311,6 @@ def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str
 # Metrics
 # ------------------------------------------------------------------------------------------
 
-def _f(x) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
 def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
     ok = [r for r in recs if r.ok]
     return {"yaw": angle_error_deg([r.yaw for r in ok], [r.yaw_gt for r in ok]),
@@ -384,17 +339,14 @@ def _bin_key(lo: float, hi: float) -> str:
 
 
 def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
-    """The measures of one method in one landmark set (module docstring): ``yaw_mae_deg``,
-    ``pitch_mae_deg``, ``roll_mae_deg``, ``mae_deg``, ``geodesic_median_deg``, ``geodesic_p95_deg``,
-    ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, ``bins`` (per |yaw| bin the same and its
-    ``pitch_bias_deg``, the mean signed pitch error), ``ms_per_face`` (median CPU ms), ``faces``,
-    ``no_pose`` and ``errors``; for candidefit's methods also ``se_coverage`` and ``warned``
-    (:func:`_uncertainty_stats`)."""
+    """The measures of one method in one landmark set (docs/research/evaluation.md): the angle
+    MAEs, geodesic median and p95, ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, the same
+    per |yaw| bin in ``bins``, ``ms_per_face``, ``no_pose``, and :func:`_uncertainty_stats`."""
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
     frontal = {k: v[e["abs_yaw_gt"] < YAW_BINS[0][1]] for k, v in e.items()}
-    out["pitch_bias_frontal_deg"] = _f(float(np.mean(frontal["pitch"]))) if frontal["pitch"].size else None
+    out["pitch_bias_frontal_deg"] = stat(np.mean, frontal["pitch"])
     out["faces"] = len(recs)
     out["no_pose"] = int(sum(not r.ok for r in recs))
     out["errors"] = sorted({r.error for r in recs if r.error})[:5]
@@ -403,7 +355,7 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
         last = k == len(YAW_BINS) - 1
         sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | last)
         out["bins"][_bin_key(lo, hi)] = _error_stats({a: v[sel] for a, v in e.items()})
-    out["ms_per_face"] = _f(float(np.median([r.ms for r in recs]))) if recs else None
+    out["ms_per_face"] = stat(np.median, [r.ms for r in recs])
     out.update(_uncertainty_stats([r for r in recs if r.ok]))
     return out
 
@@ -449,21 +401,10 @@ def summarise_aflw(records: Sequence[PoseRecord], config: AflwConfig, baselines,
 
 def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
              warn: Callable[[str], None] | None = None) -> tuple[dict, list[PoseRecord]]:
-    """Run the evaluation: ``(summary, records)``.
-
-    Raises
-    ------
-    InputError
-        A bad option, or a missing or malformed AFLW folder or file (naming it and the line).
-    """
+    """Run the evaluation: ``(summary, records)``; InputError for a bad option, or a missing or
+    malformed AFLW folder or file (naming it and the line)."""
     config = config.validated()
-    warnings_: list[str] = []
-
-    def _warn(msg: str) -> None:
-        warnings_.append(msg)
-        if warn is not None:
-            warn(msg)
-
+    warnings_, _warn = collecting(warn)
     t0 = time.perf_counter()
     assert config.aflw is not None and config.eos_dir is not None  # validated() sets them
     data = read_aflw(config.aflw, config.sets, _warn)
@@ -535,6 +476,6 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
         ok = [r for r in rows if r["detector"] == name and "error" not in r]
         err = {a: angle_error_deg([r[a] for r in ok], [r[f"{a}_gt"] for r in ok]) for a in ("yaw", "pitch", "roll")}
         per[name] = {"images": sum(r["detector"] == name for r in rows), "posed": len(ok),
-                     "mae_deg": _f(float(np.mean([np.mean(np.abs(v)) for v in err.values()]))) if ok else None,
-                     "geodesic_median_deg": _f(float(np.median([r["geodesic_deg"] for r in ok]))) if ok else None}
+                     "mae_deg": stat(np.mean, [np.mean(np.abs(v)) for v in err.values()]) if ok else None,
+                     "geodesic_median_deg": stat(np.median, [r["geodesic_deg"] for r in ok])}
     return {"folder": str(folder), "images": len(images), "detectors": per, "rows": rows}

@@ -1,19 +1,9 @@
-"""The AFLW2000-3D head-pose data (Zhu et al., CVPR 2016) and its angle convention.
-
-:func:`read_aflw` reads ``../shared/aflw2000`` (its README: 68 landmarks per face in two versions,
-``landmarks_pt3d68.csv`` and ``landmarks_reannotated68.csv``, 1-based pixels, and ``pose_gt.csv``);
-a malformed row is skipped with one warning line naming the file and line, and counted.
-:func:`protocol_faces` picks the evaluated faces (``in_eval_range_99 == 1``, not ``fit_all3``: 987).
-AFLW's rotation is ``R = Rx(pitch)·Ry(yaw)·Rz(roll)`` with Zhu's matrices; every estimate is
-converted to it by one frame change, ``R_aflw = diag(1, −1, −1) · R_camera``
-(:func:`aflw_rotation_from_camera`; derivation and signs: docs/research/evaluation.md, "AFLW2000-3D"),
-and compared as matrices (:func:`geodesic_deg`), never as Euler triples of different conventions.
-"""
+"""The AFLW2000-3D head-pose data (Zhu et al., CVPR 2016): :func:`read_aflw`, :func:`protocol_faces`
+and AFLW's rotation ``R = Rx(pitch)·Ry(yaw)·Rz(roll)``, which every estimate is converted to
+(:func:`aflw_rotation_from_camera`; signs: docs/research/evaluation.md, "AFLW2000-3D")."""
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -24,8 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
-from candidefit.evaluation.muct_data import SkippedRow
-from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
+from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, skip_row
 
 __all__ = [
     "AFLW_SETS",
@@ -130,7 +119,6 @@ class AflwPose:
 
     id: str
     index: int
-    image_name: str
     yaw: float
     pitch: float
     roll: float
@@ -158,132 +146,57 @@ class AflwFace:
 
 @dataclass(frozen=True, eq=False)
 class AflwData:
-    """What :func:`read_aflw` read: the folder, the faces in every set asked for (by ``index``),
-    the rows skipped, and the number of rows per file."""
+    """What :func:`read_aflw` read: the faces in every set asked for (by ``index``), the rows
+    skipped, and the number of rows per file."""
 
-    folder: Path
     faces: tuple[AflwFace, ...]
     skipped: tuple[SkippedRow, ...]
     rows: dict[str, int]
 
 
-def _csv_rows(path: Path, required: Sequence[str], what: str):
-    """``(header columns, iterator of (line, cells))`` of a CSV file whose header has ``required``.
-
-    Raises
-    ------
-    InputError
-        Naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or a
-        required column missing.
-    """
-    data = read_regular_file(path, LANDMARK_MAX_BYTES, what)
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"not a UTF-8 text {what} file (binary?)", path, data.count(b"\n", 0, exc.start) + 1) from None
-    rows = csv.reader(io.StringIO(text))
-    try:
-        header = [c.strip().lower() for c in next(rows)]
-    except (StopIteration, csv.Error):
-        raise InputError(f"empty {what} file", path, 1) from None
-    col = {c: i for i, c in enumerate(header)}
-    missing = [c for c in required if c not in col]
-    if missing:
-        raise InputError(f"the header lacks the column(s) {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}",
-                         path, 1)
-
-    def lines():
-        while True:
-            try:
-                cells = next(rows)
-            except StopIteration:
-                return
-            except csv.Error as exc:
-                yield rows.line_num, exc
-                continue
-            if cells and any(c.strip() for c in cells):
-                yield rows.line_num, (cells if len(cells) == len(header) else
-                                      ValueError(f"{len(cells)} columns, the header has {len(header)}"))
-    return col, lines()
-
-
-def _number(cells, col, name) -> float:
-    tok = cells[col[name]].strip()
-    try:
-        x = float(tok)
-    except ValueError:
-        raise ValueError(f"{name} {tok!r} is not a number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} {tok!r} is not finite")
-    return x
-
-
 def _pose_row(cells, col, line) -> AflwPose:
-    index = _number(cells, col, "index")
-    flag = _number(cells, col, "in_eval_range_99")
+    index = number(cells, col, "index")
+    flag = number(cells, col, "in_eval_range_99")
     if index != int(index) or flag not in (0.0, 1.0):
         raise ValueError("index must be a whole number and in_eval_range_99 0 or 1")
-    yaw, pitch, roll = (_number(cells, col, f"{a}_deg") for a in ("yaw", "pitch", "roll"))
-    name = cells[col["image_name"]].strip() if "image_name" in col else ""
-    return AflwPose(cells[col["id"]].strip(), int(index), name, yaw, pitch, roll, cells[col["source"]].strip(),
-                    flag == 1.0, line)
+    yaw, pitch, roll = (number(cells, col, f"{a}_deg") for a in ("yaw", "pitch", "roll"))
+    return AflwPose(cells[col["id"]].strip(), int(index), yaw, pitch, roll, cells[col["source"]].strip(), flag == 1.0,
+                    line)
 
 
 def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
-    w, h = _number(cells, col, "width"), _number(cells, col, "height")
+    w, h = number(cells, col, "width"), number(cells, col, "height")
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
-    pts = np.array([_number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
+    pts = np.array([number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
     return pts, (int(w), int(h))
 
 
 def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> tuple[dict, int]:
     """``{id: parse(cells, col, line)}`` of a file's good rows (a bad or repeated row: skipped,
     one warning line) and the number of rows."""
-    col, lines = _csv_rows(path, required, what)
+    col, lines = csv_rows(path, required, what)
     out: dict = {}
     n = 0
-    for line, cells in lines:
+    for line, cells, error in lines:
         n += 1
-        name = cells[col["id"]].strip() if isinstance(cells, list) else None
+        name = cells[col["id"]].strip() if cells is not None and error is None else None
         try:
-            if isinstance(cells, Exception):
-                raise ValueError(str(cells))
+            if cells is None or error is not None:
+                raise ValueError(error)
             if name in out:
                 raise ValueError("the id was already given")
             out[name] = parse(cells, col, line)
         except ValueError as exc:
-            s = SkippedRow(str(path), line, name, str(exc))
-            skipped.append(s)
-            warn(str(s))
+            skip_row(skipped, warn, path, line, name, str(exc))
     return out, n
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
-    """Read the pose file and the landmark files of ``sets`` from ``folder``.
-
-    Parameters
-    ----------
-    folder : str or Path, optional
-        Default :func:`default_aflw_dir`.
-    sets : sequence of str
-        Landmark sets (:data:`AFLW_SETS`).
-    warn : callable(str), optional
-        Receives one line per skipped row, ``FILE:LINE: skipping row (ID): reason`` (a wrong number
-        of columns, a value that is not a number, a repeated id, a face missing from a file);
-        default :func:`warnings.warn`.
-
-    Returns
-    -------
-    AflwData
-        The faces in the pose file and in every landmark file, ordered by ``index``.
-
-    Raises
-    ------
-    InputError
-        Naming the folder or the file (and line): not a folder, a missing or unreadable file, a
-        header without a needed column, no face at all.
-    """
+    """The faces of ``folder`` (default :func:`default_aflw_dir`) in the pose file and in the landmark
+    file of every set of ``sets``, ordered by ``index``; ``warn`` (default :func:`warnings.warn`) gets
+    one line per skipped row, ``FILE:LINE: skipping row (ID): reason``. InputError naming the folder
+    or the file (and line): not a folder, a missing or unreadable file, a missing column, no face."""
     folder = Path(folder) if folder is not None else default_aflw_dir()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if not folder.is_dir():
@@ -301,14 +214,12 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in sets if pid not in marks[s]]
         if lacking:
-            row = SkippedRow(str(folder / POSE_FILE), pose.line, pid, f"no landmarks in {LANDMARK_FILES[lacking[0]]}")
-            skipped.append(row)
-            warn(str(row))
+            skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, f"no landmarks in {LANDMARK_FILES[lacking[0]]}")
             continue
         faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in sets}, marks[sets[0]][pid][1]))
     if not faces:
         raise InputError("no usable face in the AFLW folder", folder)
-    return AflwData(folder, tuple(faces), tuple(skipped), rows)
+    return AflwData(tuple(faces), tuple(skipped), rows)
 
 
 def protocol_faces(faces: Sequence[AflwFace], n: int | None = None) -> list[AflwFace]:

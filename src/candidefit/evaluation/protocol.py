@@ -30,11 +30,12 @@ from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
+from candidefit.util.paths import shared_dir
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
 __all__ = ["VARIANTS", "LAMBDA_T_SWEEP", "LAMBDA_C_SWEEP", "NOISE_SWEEP", "FitConfig", "FitRecord", "EvaluationConfig",
            "EvaluationResult", "RealFace", "real_faces", "fit_configs", "checked_variants", "evaluate_face",
-           "run_evaluation", "summarise", "estimable_counts", "default_images_dir", "REAL_GROUPS"]
+           "run_evaluation", "summarise", "estimable_counts", "REAL_GROUPS"]
 
 #: The paper's variants, in the issue's order.
 VARIANTS = ("A6", "A6-WP", "A", "A-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda")
@@ -47,13 +48,6 @@ NOISE_SWEEP_VARIANTS = ("A6-WP", "A-WP", "DLT-S", "DLT-S-lambda")
 DATA_KINDS = ("synthetic", "real", "muct")
 #: The groups of real faces, in report order.
 REAL_GROUPS = ("annotated", "dlib")
-
-
-def default_images_dir() -> Path:
-    """``../shared/images`` relative to the repository root."""
-    from candidefit.util.paths import shared_dir
-
-    return shared_dir() / "images"
 
 
 # --- Configuration --------------------------------------------------------------------------------
@@ -83,7 +77,7 @@ class EvaluationConfig:
     their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
     ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
     table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
-    :func:`default_images_dir`) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
+    ``../shared/images``) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
     :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
     ``frontal``) and ``faces`` (the first N) for MUCT data."""
 
@@ -129,7 +123,7 @@ class EvaluationConfig:
         names = checked_variants(self.variants)
         images = self.images
         if self.data == "real":
-            images = Path(images) if images is not None else default_images_dir()
+            images = Path(images) if images is not None else shared_dir() / "images"
             if not images.is_dir():
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
@@ -173,12 +167,11 @@ class EvaluationConfig:
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k != "synthetic"}
-        d["images"] = None if self.images is None else str(self.images)
-        d["muct"] = None if self.muct is None else str(self.muct)
-        d["variants"] = list(self.variants)
-        for k in ("lambda_t_sweep", "lambda_c_sweep", "noise_sweep"):
-            d[k] = list(d[k])
+        from candidefit.util.jsonable import to_jsonable
+
+        d = to_jsonable({k: v for k, v in asdict(self).items() if k != "synthetic"})
+        for k in ("images", "muct"):
+            d[k] = None if d[k] is None else str(d[k])
         d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
         return d
 
@@ -224,7 +217,6 @@ class RealFace:
     landmarks: np.ndarray
     image_size: tuple[int, int] | None
     group: str = "annotated"
-    path: str | None = None
 
 
 @dataclass(frozen=True)
@@ -292,24 +284,24 @@ def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
     return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
 
 
-def _record_from_result(base: dict, res, face=None, model=None, scheme=None, landmarks=None,
-                        d_s=None, d_a=None, elapsed=None, with_params: bool = False) -> FitRecord:
-    extra = _params_of(res) if with_params else {}
-    if face is not None:
-        used = model.used_vertices
-        extra["vertex_mse"] = vertex_mse(res.mesh.v_hat[used], face.v_true[used])
-        extra["shape_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2)))
-        extra["animation_param_rmse"] = float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2)))
-        extra["noise_floor"] = noise_floor(face, scheme, landmarks)
-        extra["neutral_vertex_mse"] = vertex_mse(model.vertices[used], face.v_true[used])
-    g = res.diagnostics
-    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip),
-                     e_flipw=float(g.e_flipw), estimated_animation_units=len(res.parameters.estimated_animation),
-                     estimated_shape_units=len(res.parameters.estimated_shape),
-                     shape_subsets=len(res.parameters.shape_subsets),
-                     animation_subsets=len(res.parameters.animation_subsets),
-                     time_ms=1000.0 * elapsed, iterations=int(res.diagnostics.iterations),
-                     converged=bool(g.converged), **extra)
+def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landmarks: np.ndarray) -> dict:
+    """A fit of a synthetic face against its ground truth: vertex MSE (and the mean face's), the
+    parameter errors as vertex displacement, the noise floor of ``landmarks``."""
+    used = model.used_vertices
+    d_s, d_a = max_displacement(model.S, model.n_vertices), max_displacement(model.A, model.n_vertices)
+    return {"vertex_mse": vertex_mse(res.mesh.v_hat[used], face.v_true[used]),
+            "shape_param_rmse": float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2))),
+            "animation_param_rmse": float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2))),
+            "noise_floor": noise_floor(face, scheme, landmarks),
+            "neutral_vertex_mse": vertex_mse(model.vertices[used], face.v_true[used])}
+
+
+def _record_from_result(base: dict, res, elapsed: float, extra: dict) -> FitRecord:
+    g, p = res.diagnostics, res.parameters
+    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
+                     estimated_animation_units=len(p.estimated_animation), estimated_shape_units=len(p.estimated_shape),
+                     shape_subsets=len(p.shape_subsets), animation_subsets=len(p.animation_subsets),
+                     time_ms=1000.0 * elapsed, iterations=int(g.iterations), converged=bool(g.converged), **extra)
 
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
@@ -320,12 +312,10 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
     synthetic = not isinstance(face, RealFace)
     name = f"synthetic-{index:04d}" if synthetic else face.name
     group = "synthetic" if synthetic else face.group
-    d_s = max_displacement(model.S, model.n_vertices) if synthetic else None
-    d_a = max_displacement(model.A, model.n_vertices) if synthetic else None
     out = []
     for c in configs:
         base: dict[str, Any] = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
-                    lambda_c=c.lambda_c, noise_px=c.noise_px)
+                                    lambda_c=c.lambda_c, noise_px=c.noise_px)
         landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
         kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
         if synthetic:  # the contour treatment that matches how the jaw points were made
@@ -335,8 +325,10 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
             res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,  # the paper's units
                       lambda_c=c.lambda_c, experiment=Experiment(untied_units=True), **kw)
             elapsed = time.perf_counter() - t0
-            rec = _record_from_result(base, res, face if synthetic else None, model, scheme, landmarks,
-                                      d_s, d_a, elapsed, with_params)
+            extra = _params_of(res) if with_params else {}
+            if synthetic:
+                extra.update(_truth_metrics(res, face, model, scheme, landmarks))
+            rec = _record_from_result(base, res, elapsed, extra)
         except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
             rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
@@ -412,14 +404,14 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
         size = None if image is None else (int(image.shape[1]), int(image.shape[0]))
         if pts.is_file():
             lm = read_landmarks(pts, n_points=scheme.n_points)
-            annotated.append(RealFace(img.name, lm, size, "annotated", str(img)))
+            annotated.append(RealFace(img.name, lm, size, "annotated"))
         if detector is not None and image is not None:
             try:
                 found = select_faces(detector.detect(image), MIN_SCORE_DEFAULT, all_faces=True)
             except InputError as exc:
                 warn(f"no dlib faces from {img}: {exc.message}")
                 found = []
-            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib", str(img))
+            detected += [RealFace(f"{img.name}#{k}", np.asarray(det.landmarks, dtype=float), size, "dlib")
                          for k, det in enumerate(found)]
     if not annotated:
         raise InputError("images: no annotated photo in the folder (an image with its .pts annotation beside it)",
@@ -469,7 +461,7 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
     faces = select_faces(data.faces, config.subset, config.faces)
     chosen = {f.name for f in faces}
     protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
-    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera, f"{data.path}:{f.line}"),
+    tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera),
               f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
     # faces with the same available points share one prepared setup: run them together
     tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
@@ -496,6 +488,17 @@ def _load_average() -> float | None:
         return None
 
 
+def collecting(warn: Callable[[str], None] | None) -> tuple[list[str], Callable[[str], None]]:
+    """A list of warning lines and a function that appends a line to it and passes it on to ``warn``."""
+    lines: list[str] = []
+
+    def collect(msg: str) -> None:
+        lines.append(msg)
+        if warn is not None:
+            warn(msg)
+    return lines, collect
+
+
 @dataclass(frozen=True, eq=False)
 class EvaluationResult:
     """Records of a run (ordered by face, then configuration) and their summary."""
@@ -503,7 +506,6 @@ class EvaluationResult:
     config: EvaluationConfig
     records: tuple[FitRecord, ...]
     summary: dict
-    wall_time_s: float
 
 
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
@@ -518,13 +520,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     model = model if model is not None else load_model()
     scheme = get_scheme(config.landmarks, model)
     configs = fit_configs(config)
-    warnings_: list[str] = []
-
-    def _warn(msg: str) -> None:
-        warnings_.append(msg)
-        if warn is not None:
-            warn(msg)
-
+    warnings_, _warn = collecting(warn)
     muct_info = None
     tasks: list[tuple]
     if config.data == "synthetic":
@@ -544,37 +540,27 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
         from candidefit.evaluation.identity import muct_identity
-        from candidefit.evaluation.muct import summarise_muct
+        from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
         summary["identity_transfer"] = muct_identity(config, model)  # issue 23
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_
-    wall = time.perf_counter() - t0
-    summary["wall_time_s"] = wall
-    if muct_info is not None:
-        from candidefit.evaluation.muct import add_targets
-
-        # the machine may be shared: the CPU time of this process and its workers, and the load
-        summary["cpu_time_s"] = _cpu_seconds() - cpu0
-        summary["load_average"] = {"start": load0, "end": _load_average()}
-        add_targets(summary, records)
-    return EvaluationResult(config, records, summary, wall)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    if muct_info is not None:  # the machine may be shared: the CPU time of this process and its workers, the load
+        summary.update(cpu_time_s=_cpu_seconds() - cpu0, load_average={"start": load0, "end": _load_average()})
+        summary["targets"] = muct_targets(summary, records)
+    return EvaluationResult(config, records, summary)
 
 
 # --- Summaries ------------------------------------------------------------------------------------
 
-def _mean(x):
-    return float(np.mean(x)) if len(x) else None
-
-
-def _median(x):
-    return float(np.median(x)) if len(x) else None
-
-
-def _max(x):
-    return float(np.max(x)) if len(x) else None
+def stat(fn: Callable, values) -> float | None:
+    """``fn`` of ``values`` as a float; None without values or for a non-finite result."""
+    x = np.asarray(values, dtype=float)
+    y = float(fn(x)) if x.size else math.nan
+    return y if math.isfinite(y) else None
 
 
 def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
@@ -583,24 +569,24 @@ def _stats(recs: Sequence[FitRecord], synthetic: bool) -> dict:
     flips = np.array([r.e_flip for r in ok], dtype=float)
     flipw = [r.e_flipw for r in ok]
     first = ok[0] if ok else None
-    d = {"faces": len(recs), "failed": len(recs) - len(ok),
-         "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
-         "mse_px2": _mean(mse), "mse_px2_median": _median(mse), "e_flip_mean": _mean(flips),
-         "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": _mean(flips > 0),
-         "e_flipw_mean": _mean(flipw), "e_flipw_max": _max(flipw), "e_flipw_trial_fraction": _mean(np.array(flipw) > 0),
-         **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
-                                                 "animation_subsets")},
-         "time_ms_median": _median([r.time_ms for r in ok]),
-         "converged_fraction": _mean([bool(r.converged) for r in ok])}
+    d: dict[str, Any] = {
+        "faces": len(recs), "failed": len(recs) - len(ok),
+        "errors": sorted({r.error for r in recs if not r.ok and r.error is not None}),  # failed: has one
+        "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "e_flip_mean": stat(np.mean, flips),
+        "e_flip_max": None if not ok else int(flips.max()), "e_flip_trial_fraction": stat(np.mean, flips > 0),
+        "e_flipw_mean": stat(np.mean, flipw), "e_flipw_max": stat(np.max, flipw),
+        "e_flipw_trial_fraction": stat(np.mean, np.array(flipw) > 0),
+        **{k: getattr(first, k, None) for k in ("estimated_animation_units", "estimated_shape_units", "shape_subsets",
+                                                "animation_subsets")},
+        "time_ms_median": stat(np.median, [r.time_ms for r in ok]),
+        "converged_fraction": stat(np.mean, [bool(r.converged) for r in ok])}
     if synthetic:
-        floor = [r.noise_floor for r in ok]
-        d["noise_floor"] = _mean(floor)
+        d["noise_floor"] = stat(np.mean, [r.noise_floor for r in ok])
         d["mse_to_noise_floor"] = (d["mse_px2"] / d["noise_floor"]) if ok and d["noise_floor"] else None
-        d["vertex_mse"] = _mean([r.vertex_mse for r in ok])
-        d["vertex_mse_median"] = _median([r.vertex_mse for r in ok])
-        d["neutral_vertex_mse"] = _mean([r.neutral_vertex_mse for r in ok])
-        d["shape_param_rmse"] = _mean([r.shape_param_rmse for r in ok])
-        d["animation_param_rmse"] = _mean([r.animation_param_rmse for r in ok])
+        d["vertex_mse"] = stat(np.mean, [r.vertex_mse for r in ok])
+        d["vertex_mse_median"] = stat(np.median, [r.vertex_mse for r in ok])
+        for k in ("neutral_vertex_mse", "shape_param_rmse", "animation_param_rmse"):
+            d[k] = stat(np.mean, [getattr(r, k) for r in ok])
     return d
 
 
@@ -617,10 +603,6 @@ def estimable_counts(model: CandideModel, schemes=("ibug68", "ibug49", "all"),
     return out
 
 
-def _select(records, **kw):
-    return [r for r in records if all(getattr(r, k) == v for k, v in kw.items())]
-
-
 def _pct_lower(a, b):
     """How much lower ``b`` is than ``a``, in percent of ``a``."""
     if a is None or b is None or a == 0:
@@ -632,27 +614,23 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
     """Main table, sweeps and comparison of a set of records (all faces, or one group)."""
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
-    main = {}
-    for v in config.variants:
-        c = FitConfig.make(v, config.lambda_t, config.lambda_c, noise)
-        main[v] = _stats([r for r in records if r.config == c], synthetic)
 
-    def stats_at(v, lt, lc, s):
-        return _stats([r for r in records if r.config == FitConfig.make(v, lt, lc, s)], synthetic)
+    def at(v, lt=config.lambda_t, lc=config.lambda_c, s=noise) -> list:
+        c = FitConfig.make(v, lt, lc, s)
+        return [r for r in records if r.config == c]
 
+    main = {v: _stats(at(v), synthetic) for v in config.variants}
     sweeps: dict = {}
     if config.sweeps:
-        sweeps["lambda_t"] = {v: [dict(lambda_t=lt, **stats_at(v, lt, config.lambda_c, noise))
-                                  for lt in config.lambda_t_sweep] for v in LAMBDA_T_SWEEP_VARIANTS}
-        sweeps["lambda_c"] = {v: [dict(lambda_c=lc, **stats_at(v, config.lambda_t, lc, noise))
-                                  for lc in config.lambda_c_sweep] for v in LAMBDA_C_SWEEP_VARIANTS}
+        sweeps["lambda_t"] = {v: [dict(lambda_t=x, **_stats(at(v, lt=x), synthetic)) for x in config.lambda_t_sweep]
+                              for v in LAMBDA_T_SWEEP_VARIANTS}
+        sweeps["lambda_c"] = {v: [dict(lambda_c=x, **_stats(at(v, lc=x), synthetic)) for x in config.lambda_c_sweep]
+                              for v in LAMBDA_C_SWEEP_VARIANTS}
         if synthetic:
-            sweeps["noise"] = {v: [dict(noise_px=x, **stats_at(v, config.lambda_t, config.lambda_c, x))
-                                   for x in config.noise_sweep] for v in NOISE_SWEEP_VARIANTS}
-    first = records[0].variant if records else None
-    return {"faces": [r.face_name for r in records if r.variant == first and r.config == FitConfig.make(
-                first, config.lambda_t, config.lambda_c, noise)] if records else [],
-            "variants": main, "sweeps": sweeps, "comparison": _comparison(records, config, main, noise)}
+            sweeps["noise"] = {v: [dict(noise_px=x, **_stats(at(v, s=x), synthetic)) for x in config.noise_sweep]
+                               for v in NOISE_SWEEP_VARIANTS}
+    return {"faces": [r.face_name for r in at(records[0].variant)] if records else [], "variants": main,
+            "sweeps": sweeps, "comparison": _comparison(main, at, synthetic)}
 
 
 def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: CandideModel) -> dict:
@@ -673,18 +651,14 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
     return out
 
 
-def _per_face(records, config, variant, noise):
-    c = FitConfig.make(variant, config.lambda_t, config.lambda_c, noise)
-    return {r.face: r for r in records if r.config == c}
-
-
-def _comparison(records, config, main, noise) -> dict:
-    """The paper's headline comparison DLT-S-λ vs A6-WP (and the issue's targets)."""
+def _comparison(main: dict, at: Callable[[str], list], synthetic: bool) -> dict:
+    """The paper's headline comparison DLT-S-λ vs A6-WP (``at(variant)``: its main records) and, on
+    synthetic faces, the variant of lowest ``vertex_mse``."""
     out: dict = {}
     if "DLT-S-lambda" in main and "A6-WP" in main:
         ours, base = main["DLT-S-lambda"], main["A6-WP"]
-        a = _per_face(records, config, "A6-WP", noise)
-        b = _per_face(records, config, "DLT-S-lambda", noise)
+        a = {r.face: r for r in at("A6-WP")}
+        b = {r.face: r for r in at("DLT-S-lambda")}
         both = [i for i in a if i in b and a[i].ok and b[i].ok]
         out["dlt_s_lambda_vs_a6_wp"] = {
             "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),
@@ -694,7 +668,7 @@ def _comparison(records, config, main, noise) -> dict:
             "faces_compared": len(both),
             "paper": {"mse": [98.95, 9.42], "e_flip": [19.68, 1.05]},
         }
-    if config.data == "synthetic":
+    if synthetic:
         vm = {v: s.get("vertex_mse") for v, s in main.items() if s.get("vertex_mse") is not None}
         out["lowest_vertex_mse"] = min(vm, key=lambda v: vm[v]) if vm else None
     return out

@@ -9,17 +9,23 @@ import csv
 import io
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from candidefit.util.atomic import atomic_path, atomic_write_text
+from candidefit.util.atomic import atomic_path, write_file
 
-__all__ = ["main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots", "plot_lambda_t",
-           "plot_lambda_c", "plot_noise", "plot_per_face", "records_csv", "write_report", "muct_tables",
+__all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
+           "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "write_muct_report"]
+           "table_csv", "json_text", "write_texts", "write_run"]
+
+
+#: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
+SWEEPS = {"lambda_t": ("lambda_t", "λ_t sweep", True, False), "lambda_c": ("lambda_c", "λ_c sweep", False, True),
+          "noise": ("noise_px", "Noise sweep", False, False)}
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -77,7 +83,7 @@ def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
     synthetic = summary["data"] == "synthetic"
     out = {}
-    for name, key in (("lambda_t", "lambda_t"), ("lambda_c", "lambda_c"), ("noise", "noise_px")):
+    for name, (key, *_) in SWEEPS.items():
         per = summary.get("sweeps", {}).get(name)
         if not per:
             continue
@@ -166,7 +172,10 @@ def plot_boxplots(records, summary: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _sweep_plot(summary, name, key, path, xlog, with_subsets):
+def plot_sweep(summary: dict, name: str, path: Path) -> Path:
+    """One sweep of :data:`SWEEPS` against its values: MSE (with the noise floor), mean ``E_flip``,
+    the fraction of faces with a flip, vertex MSE on synthetic faces (and the number of subsets)."""
+    key, _, xlog, with_subsets = SWEEPS[name]
     plt = _plt()
     groups = _groups(summary)
     if groups == [None]:
@@ -176,10 +185,9 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     synthetic = summary["data"] == "synthetic"
     n = 3 + (1 if synthetic else 0) + (1 if with_subsets else 0)
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.4))
-    ax_i = 0
+    free = iter(axes)
     if with_subsets:
-        ax = axes[ax_i]
-        ax_i += 1
+        ax = next(free)
         items = next(iter(per.values()))
         ax.plot([it[key] for it in items], [(it["shape_subsets"] or 0) + (it["animation_subsets"] or 0)
                                             for it in items], "o-k")
@@ -187,9 +195,7 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     panels = [("mse_px2", "MSE (px²)"), ("e_flip_mean", "mean E_flip"), ("e_flip_trial_fraction", "faces with a flip")]
     if synthetic:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
-    for metric, title in panels:
-        ax = axes[ax_i]
-        ax_i += 1
+    for (metric, title), ax in zip(panels, free, strict=True):
         for v, items in per.items():
             xs = [it[key] for it in items]
             ys = [np.nan if it[metric] is None else it[metric] for it in items]
@@ -211,21 +217,6 @@ def _sweep_plot(summary, name, key, path, xlog, with_subsets):
     axes[-1].legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
-
-
-def plot_lambda_t(summary: dict, path: Path) -> Path:
-    """The λ_t sweep: MSE, mean ``E_flip``, fraction of faces with a flip (and vertex MSE)."""
-    return _sweep_plot(summary, "lambda_t", "lambda_t", path, True, False)
-
-
-def plot_lambda_c(summary: dict, path: Path) -> Path:
-    """The λ_c sweep: number of subsets, MSE, ``E_flip`` (and vertex MSE)."""
-    return _sweep_plot(summary, "lambda_c", "lambda_c", path, False, True)
-
-
-def plot_noise(summary: dict, path: Path) -> Path:
-    """MSE (with the noise floor), ``E_flip`` and vertex MSE against the pixel noise."""
-    return _sweep_plot(summary, "noise", "noise_px", path, False, False)
 
 
 def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S", "DLT-S-lambda")) -> Path:
@@ -261,6 +252,15 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
 
 # --- Files ----------------------------------------------------------------------------------------
 
+def table_csv(header: Sequence[str], rows: Iterable[Sequence]) -> str:
+    """CSV text of ``header`` and ``rows`` (None: an empty cell)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(["" if v is None else v for v in row] for row in rows)
+    return buf.getvalue()
+
+
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
     from dataclasses import fields
@@ -268,12 +268,34 @@ def records_csv(records) -> str:
     from candidefit.evaluation.protocol import FitRecord
 
     names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for r in records:
-        w.writerow(["" if getattr(r, n) is None else getattr(r, n) for n in names])
-    return buf.getvalue()
+    return table_csv(names, ([getattr(r, n) for n in names] for r in records))
+
+
+def json_text(summary: dict, indent: int = 2) -> str:
+    """``summary`` as the JSON text of a results file."""
+    from candidefit.util.jsonable import to_jsonable
+
+    return json.dumps(to_jsonable(summary), indent=indent, allow_nan=False) + "\n"
+
+
+def write_texts(out_dir: str | Path, texts: dict[str, str]) -> list[Path]:
+    """Write each ``{file name: text}`` into ``out_dir`` (made if missing), atomically."""
+    return [write_file(Path(out_dir) / name, text) for name, text in texts.items()]
+
+
+def write_run(out_dir: str | Path, figures: Mapping[str, Callable[[Path], Path]], report: Callable[[dict], str],
+              summary: dict, records_text: str) -> list[Path]:
+    """A run's files: each figure ``NAME.png`` (``figures``: name -> plot of a path), then
+    ``report.md`` (``report(plots)``, plots: name -> file name), ``results.json`` and ``records.csv``."""
+    written = [draw(Path(out_dir) / f"{name}.png") for name, draw in figures.items()]
+    texts = {"report.md": report({p.stem: p.name for p in written}), "results.json": json_text(summary),
+             "records.csv": records_text}
+    return written + write_texts(out_dir, texts)
+
+
+def _images(plots: dict[str, str], labels: dict[str, str]) -> list[str]:
+    """The Markdown lines of the plots drawn, ``labels``: name -> alt text."""
+    return [line for key, label in labels.items() if key in plots for line in (f"![{label}]({plots[key]})", "")]
 
 
 def _protocol(summary: dict) -> str:
@@ -332,10 +354,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
     if neutral is not None:
         parts += [f"Reference: the undeformed mean face has `vertex_mse` {_fmt(neutral)} "
                   "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
-    if "boxplots" in plots:
-        parts += [f"![MSE and E_flip per variant]({plots['boxplots']})", ""]
-    if "per_face" in plots:
-        parts += [f"![per-face MSE and E_flip]({plots['per_face']})", ""]
+    parts += _images(plots, {"boxplots": "MSE and E_flip per variant", "per_face": "per-face MSE and E_flip"})
     est = summary.get("estimable")
     if est:
         parts += ["## Estimable parameters", "",
@@ -343,8 +362,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
                                  [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
                                    f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
                   "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
-    for name in ("lambda_t", "lambda_c", "noise"):
-        title = {"lambda_t": "λ_t sweep", "lambda_c": "λ_c sweep", "noise": "Noise sweep"}[name]
+    for name, (_, title, *_) in SWEEPS.items():
         tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
         if not any(t for _, t in tables):
             continue
@@ -372,34 +390,24 @@ def _comparison_lines(block: dict) -> list[str]:
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths."""
-    if result.summary.get("data") == "muct":
-        return write_muct_report(result, out_dir, command)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ``command``: the command line, quoted in the report) and return their paths: on MUCT data
+    the plots ``distributions.png``, ``cameras.png`` and ``consistency.png``."""
     s, recs = result.summary, result.records
-    written = []
-    plots = {}
-    written.append(plot_boxplots(recs, s, out / "boxplots.png"))
-    plots["boxplots"] = "boxplots.png"
+    figures: dict[str, Callable[[Path], Path]]
+    if s.get("data") == "muct":
+        figures = {"distributions": partial(plot_muct_distributions, recs, s)}
+        if s["cameras"]:
+            figures["cameras"] = partial(plot_muct_cameras, s)
+        figures["consistency"] = partial(plot_muct_consistency, s)
+        return write_run(out_dir, figures, lambda plots: muct_markdown_report(s, plots, command), s,
+                         records_csv(recs))
+    figures = {"boxplots": partial(plot_boxplots, recs, s)}
     if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
-        written.append(plot_per_face(recs, s, out / "per_face.png"))
-        plots["per_face"] = "per_face.png"
-    sweeps = s.get("sweeps", {})
-    for name, fn in (("lambda_t", plot_lambda_t), ("lambda_c", plot_lambda_c), ("noise", plot_noise)):
-        if sweeps.get(name):
-            written.append(fn(s, out / f"{name}.png"))
-            plots[name] = f"{name}.png"
-    return written + _write_texts(out, markdown_report(s, plots, command), s, recs)
-
-
-def _write_texts(out: Path, report: str, summary: dict, records) -> list[Path]:
-    """report.md, results.json and records.csv of a run, each written atomically."""
-    from candidefit.util.jsonable import to_jsonable
-
-    return [atomic_write_text(out / "report.md", report),
-            atomic_write_text(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n"),
-            atomic_write_text(out / "records.csv", records_csv(records))]
+        figures["per_face"] = partial(plot_per_face, recs, s)
+    for name in SWEEPS:
+        if s.get("sweeps", {}).get(name):
+            figures[name] = partial(plot_sweep, s, name)
+    return write_run(out_dir, figures, lambda plots: markdown_report(s, plots, command), s, records_csv(recs))
 
 
 # --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
@@ -471,14 +479,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     return out
 
 
-def _muct_records(records, summary):
-    return {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
-
-
 def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
     """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
     plt = _plt()
-    per = _muct_records(records, summary)
+    per = {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
     for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
         data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
@@ -583,10 +587,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               "standard deviation over subjects and sessions of yaw (pitch) of camera b-e minus camera a, "
               "mean over the four pairs; mirror Δyaw the median over face/mirror pairs of the absolute "
               "yaw + yaw′ (a face's yaw and its mirror's should cancel).", ""]
-    for key, label in (("distributions", "MSE and e_flip per variant"), ("cameras", "per camera"),
-                       ("consistency", "consistency measures")):
-        if key in plots:
-            parts += [f"![{label}]({plots[key]})", ""]
+    parts += _images(plots, {"distributions": "MSE and e_flip per variant", "cameras": "per camera",
+                             "consistency": "consistency measures"})
     d = summary["variants"].get("DLT-S-lambda")
     if d:
         parts += ["## Worst faces (DLT-S-lambda)", "",
@@ -616,20 +618,3 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                   f"{_fmt(m['animation_rms_median'])}. Left/right unit pairs: "
                   + ", ".join(f"{a} ↔ {b}" for a, b in summary["mirror_units"]["animation_pairs"]), ""]
     return "\n".join(parts)
-
-
-def write_muct_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """The MUCT counterpart of :func:`write_report`: report.md, results.json, records.csv and
-    the plots ``distributions.png``, ``cameras.png``, ``consistency.png``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    s, recs = result.summary, result.records
-    written, plots = [], {}
-    written.append(plot_muct_distributions(recs, s, out / "distributions.png"))
-    plots["distributions"] = "distributions.png"
-    if s["cameras"]:
-        written.append(plot_muct_cameras(s, out / "cameras.png"))
-        plots["cameras"] = "cameras.png"
-    written.append(plot_muct_consistency(s, out / "consistency.png"))
-    plots["consistency"] = "consistency.png"
-    return written + _write_texts(out, muct_markdown_report(s, plots, command), s, recs)

@@ -1,13 +1,6 @@
-"""Whether the action units mean what their names say (issue 22): ``candidefit evaluate semantics``.
-
-Each unit with a geometric correlate in the landmarks (lid gap, mouth opening, brow to eye, …;
-:data:`UNIT_CORRELATES`) is compared with it by Spearman's correlation, within a person: on MUCT
-relative to each subject's mean over its images, on a video across its frames. The correlates
-are measured in the face's own frame (the landmarks mapped to the model's x, y by the fitted
-camera at the face) in units of the inter-ocular distance. Blinks (:func:`blink_response`): on
-the frames whose lid gap is below half its median, the eyes-closed reading must rise against
-the frames around. docs/research/unit_semantics.md has the tables and the method.
-"""
+"""Whether the action units mean what their names say (issue 22), ``candidefit evaluate semantics``:
+each unit against its landmark correlate (:data:`UNIT_CORRELATES`) by Spearman's ρ within a person,
+and the blinks (docs/research/unit_semantics.md has the method and the tables)."""
 
 from __future__ import annotations
 
@@ -483,12 +476,7 @@ def semantics_table(summary: dict) -> str:
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
-    import json
+    from candidefit.evaluation.report import json_text, write_texts
 
-    from candidefit.util.atomic import write_file
-    from candidefit.util.jsonable import to_jsonable
-
-    out = Path(out_dir)
     head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
-    return [write_file(out / "report.md", head + semantics_table(summary)),
-            write_file(out / "results.json", json.dumps(to_jsonable(summary), indent=2, allow_nan=False) + "\n")]
+    return write_texts(out_dir, {"report.md": head + semantics_table(summary), "results.json": json_text(summary)})
