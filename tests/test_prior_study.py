@@ -72,7 +72,7 @@ _TIMINGS = {"wall_s", "time_ms_median"}
 
 @pytest.mark.slow
 def test_prior_study_with_two_workers_gives_the_same_numbers(model, shared_dir):
-    """jobs=2 (candidefit.util.workers.run_in_workers) computes exactly what jobs=1 does, rows in
+    """jobs=2 (candidefit.util.workers.map_in_workers) computes exactly what jobs=1 does, rows in
     the configurations' order; only the timings differ."""
     configs = [StudyConfig("A6-WP", "A6-WP"), StudyConfig("normals λ_t=10", "DLT-S-lambda", "normals", 10.0)]
     kw = dict(subject_step=92, trials=2, frontal=6, muct_path=shared_dir / "muct" / "muct68.csv")

@@ -15,7 +15,6 @@ from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     ProgressBar,
-    capped_to_cpus,
     error_line,
     interruptible,
     stderr_line,
@@ -93,12 +92,13 @@ def batch(
     """Fit every face of a collection on Dask into a resumable Parquet dataset (one row per face)."""
     from candidefit.batch import BatchConfig, BatchHooks, DetectorSpec, run
     from candidefit.model.lookup import load_model
+    from candidefit.util.workers import capped_jobs
 
     if resume and restart:
         raise InputError("--resume and --restart contradict each other (keep the partitions on disk, or remove "
                          "them): give one")
     if workers is not None and not scheduler:
-        workers = capped_to_cpus(workers, "--workers")
+        workers = capped_jobs(workers, "--workers", warning_line)
     options = fitting.options()
     max_px = max_pixels_limit(max_pixels)
     check_image_size(image_size)

@@ -15,7 +15,7 @@ from candidefit.util.paths import output_folder, shown_path
 
 __all__ = ["ModelOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message", "error_line",
            "warning_line", "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES",
-           "output_folder", "output_kept_only_if_written", "capped_to_cpus", "note_cold_kernels", "interruptible",
+           "output_folder", "output_kept_only_if_written", "note_cold_kernels", "interruptible",
            "printable"]
 
 #: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
@@ -177,18 +177,6 @@ def note_cold_kernels() -> None:
         # 2 CPUs, 46-84 s reported on a busier machine (the figure of README and docs/guide.md)
         stderr_line("candidefit: compiling the fitting kernels into numba's cache (once; about 30 s, longer on a "
                     "busy machine)...")
-
-
-def capped_to_cpus(value: int, flag: str) -> int:
-    """The worker count ``value`` of ``flag`` (``--jobs``, ``--workers``), at most the usable CPUs
-    (one warning line when capped)."""
-    from candidefit.util.workers import usable_cpus
-
-    n = usable_cpus()
-    if value > n:
-        warning_line(f"{flag} {value} is more than the {n} usable CPUs; using {n}")
-        return n
-    return value
 
 
 def interruptible(tail: str = "the input in progress was not written"):

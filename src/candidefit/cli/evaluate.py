@@ -21,7 +21,6 @@ from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     ProgressBar,
-    capped_to_cpus,
     console,
     env_shared,
     interruptible,
@@ -95,12 +94,13 @@ def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
+    from candidefit.util.workers import capped_jobs
 
     if output is not None:
         if plots and find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
             raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
         check_output_dir(output)
-    return load_model(model), capped_to_cpus(jobs, "--jobs")
+    return load_model(model), capped_jobs(jobs, "--jobs", warning_line)
 
 
 def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show, progress: bool = True) -> None:

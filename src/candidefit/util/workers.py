@@ -1,7 +1,7 @@
 """Worker processes for ``Fitter.fit_many`` and the experiments: :func:`map_in_workers` (results in
-input order, whatever the number of workers) on a :class:`WorkerPool` that a caller may hold,
-and :func:`run_in_workers` (results as they finish); Ctrl-C and errors terminate the workers at
-once, a dead worker is one CandidefitError (docs/research/robustness.md)."""
+input order, whatever the number of workers) on a :class:`WorkerPool` that a caller may hold;
+Ctrl-C and errors terminate the workers at once, a dead worker is one CandidefitError
+(docs/research/robustness.md)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from typing import Any
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "run_in_workers", "usable_cpus",
+__all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "usable_cpus",
            "chunk_size_for"]
 
 
@@ -27,10 +27,15 @@ def usable_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters: list, controller: Any) -> None:
+#: This worker process's ``[state, start barrier]`` (set by :func:`_init_worker`).
+_worker_state: list = []
+
+
+def _init_worker(box: list, barrier: Any, warning_filters: list, controller: Any) -> None:
     """Worker set-up: SIGINT ignored, SIGTERM's default action, the caller's warning filters, one BLAS
-    thread (through ``controller``, the caller's threadpoolctl controller, when given), then
-    ``initializer(*initargs)``."""
+    thread (through ``controller``, the caller's threadpoolctl controller, when given), then the
+    state (the one item of ``box``, which the caller empties once every worker has started) and
+    the barrier of :func:`_once_per_worker`."""
     import signal
     import warnings
 
@@ -43,17 +48,6 @@ def _init_worker(initializer: Callable | None, initargs: tuple, warning_filters:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)
-    if initializer is not None:
-        initializer(*initargs)
-
-
-#: This worker process's ``[state, start barrier]`` (set by its initializer, :func:`_set_worker_state`).
-_worker_state: list = []
-
-
-def _set_worker_state(box: list, barrier: Any) -> None:
-    """A worker's initializer: the state (the one item of ``box``, which the caller empties once
-    every worker has started) and the barrier of :func:`_once_per_worker`."""
     _worker_state[:] = [box[0], barrier]
 
 
@@ -94,14 +88,19 @@ def check_jobs(jobs: Any) -> int:
     return int(jobs)
 
 
-def capped_jobs(jobs: Any) -> int:
-    """:func:`check_jobs`'s ``jobs``, at most the :func:`usable_cpus` (one UserWarning when capped:
-    more workers than CPUs only add start-up and switching)."""
+def capped_jobs(jobs: Any, name: str = "jobs", warn: Callable[[str], None] | None = None) -> int:
+    """:func:`check_jobs`'s ``jobs``, at most the :func:`usable_cpus` (more workers than CPUs only
+    add start-up and switching); when capped, one line ``NAME N is more than ...`` to ``warn``
+    (default: a UserWarning at the caller's caller)."""
     jobs, n = check_jobs(jobs), usable_cpus()
     if jobs > n:
         import warnings
 
-        warnings.warn(f"jobs {jobs} is more than the {n} usable CPUs; using {n}", UserWarning, stacklevel=3)
+        message = f"{name} {jobs} is more than the {n} usable CPUs; using {n}"
+        if warn is None:
+            warnings.warn(message, UserWarning, stacklevel=3)
+        else:
+            warn(message)
     return min(jobs, n)
 
 
@@ -161,7 +160,7 @@ class WorkerPool:
         self._timeout = float(start_timeout)
         self._ex: ProcessPoolExecutor | None = ProcessPoolExecutor(
             max_workers=jobs, initializer=_init_worker,
-            initargs=(_set_worker_state, (box, barrier), list(warnings.filters), controller))
+            initargs=(box, barrier, list(warnings.filters), controller))
         self._finalizer = weakref.finalize(self, _shutdown_in_owner, self._ex, os.getpid())
         try:
             with _signals_deferred_while_forking():  # the workers are forked in here (at the first submit)
@@ -276,37 +275,6 @@ def _shutdown_in_owner(ex: ProcessPoolExecutor, owner_pid: int) -> None:
     collection in any thread could not always do); in a forked copy of the owner, nothing."""
     if os.getpid() == owner_pid:
         ex.shutdown(wait=False, cancel_futures=True)
-
-
-def run_in_workers(fn: Callable, tasks: Sequence, jobs: int, initializer: Callable | None = None,
-                   initargs: tuple = (), what: str = "an evaluation") -> Generator:
-    """Yield ``fn(task)`` of every task as ``jobs`` worker processes finish them (``initializer(*initargs)``
-    run once in each); stopping early cancels the queued tasks and terminates the workers; a dead
-    worker is one CandidefitError naming ``what``."""
-    import multiprocessing
-    import warnings
-
-    controller = None
-    if multiprocessing.get_start_method() == "fork":  # inherited, not pickled
-        from threadpoolctl import ThreadpoolController
-
-        controller = ThreadpoolController()
-    ex = None
-    try:
-        with _signals_deferred_while_forking():  # the workers are forked in here
-            ex = ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
-                                     initargs=(initializer, tuple(initargs), list(warnings.filters), controller))
-            futures = [ex.submit(fn, t) for t in tasks]
-        for fut in as_completed(futures):
-            try:
-                yield fut.result()
-            except BrokenProcessPool as exc:  # a worker was killed (out of memory, a signal)
-                raise _dead_worker(what, exc) from None
-    except BaseException:
-        if ex is not None:
-            _terminate_workers(ex)
-        raise
-    ex.shutdown(wait=True)
 
 
 @contextmanager
