@@ -261,7 +261,7 @@ def test_evaluate_detector_needs_real_data(capsys):
 def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
     """A camera unplugged mid-run: the frames end with one warning, the track of those before is written."""
     from candidefit.photo.imaging import iter_video_frames
-    from candidefit.photo.live import SourceFrames
+    from candidefit.photo.live import source_frames
     from candidefit.photo.mediapipe import MediaPipeDetector
     from candidefit.photo.tracking import TrackOptions, track_video
 
@@ -278,7 +278,7 @@ def test_a_source_that_stops_keeps_the_track_so_far(clip, tmp_path, model):
 
     cam = Camera()
     first = cam.read()[1]
-    source = SourceFrames(cam, "0", first, 30.0, None)
+    source = source_frames(cam, "0", first, 30.0, None)
     with MediaPipeDetector(tracking=True) as det:
         res = track_video("camera0", det, tmp_path, model=model, frames=source, track=TrackOptions(write_video=False))
     assert res.complete and res.n_frames == 5 and res.n_found == 5 and cam.released

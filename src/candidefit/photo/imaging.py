@@ -8,7 +8,7 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Generator, Iterator
+from collections.abc import Callable, Generator, Iterator
 from contextlib import ExitStack, contextmanager
 from fractions import Fraction
 from pathlib import Path
@@ -23,8 +23,8 @@ from candidefit.util.paths import opencv_path
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
            "write_image", "encode_image", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
-           "count_video_frames", "VideoFrames", "draw_overlay", "mesh_edges", "line_thickness", "iter_video_frames",
-           "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
+           "count_video_frames", "VideoFrames", "capture_rates", "draw_overlay", "mesh_edges", "line_thickness",
+           "iter_video_frames", "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
 
 #: File name endings (lower case) of the still images read from a folder: the formats ``imdecode``
 #: reads in every supported OpenCV (4.8 to 5); :func:`read_image` decodes any named file by content.
@@ -344,18 +344,14 @@ def draw_overlay(
 
 
 class VideoFrames:
-    """The frames of an opened video file: iterate for ``(index, time_s, frame)``; ``fps`` (25 when
-    undeclared) and ``frame_count`` (the container's estimate, or None).
+    """The frames of an opened video file or live source: iterate for ``(index, time_s, frame)``;
+    ``fps`` and ``frame_count`` (the container's estimate; None: unknown, or live).
     """
 
-    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack, start: int = 0):
-        self.path = path
-        fps = cap.get(cv2.CAP_PROP_FPS)
-        self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
-        declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
-        self.frame_count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
-        self._stack = stack
-        self._gen = _frames(cv2, cap, path, first, stack, start)
+    def __init__(self, frames: Generator[tuple[int, float, np.ndarray], None, None], fps: float,
+                 frame_count: int | None, release: Callable[[], object]):
+        self.fps, self.frame_count = fps, frame_count
+        self._gen, self._release = frames, release
 
     def __iter__(self) -> VideoFrames:
         return self
@@ -366,7 +362,14 @@ class VideoFrames:
     def close(self) -> None:
         """Release the video (also done when the frames run out)."""
         self._gen.close()
-        self._stack.close()  # if iteration never started
+        self._release()  # if iteration never started
+
+
+def capture_rates(cv2, cap, default_fps: float) -> tuple[float, int | None]:
+    """An opened capture's frame rate (``default_fps`` when undeclared) and declared frame count (None)."""
+    fps, declared = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
+    count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
+    return (float(fps) if fps and math.isfinite(fps) and fps > 0 else default_fps), count
 
 
 def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
@@ -400,7 +403,8 @@ def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
         if not ok or first is None or first.size == 0:
             where = f" at frame {start} or after it" if start else ""
             raise InputError(f"video has no decodable frame{where} (empty or corrupt)", path=path)
-        return VideoFrames(cv2, cap, path, first, stack, start)
+        fps, count = capture_rates(cv2, cap, 25.0)
+        return VideoFrames(_frames(cv2, cap, path, first, stack, start), fps, count, stack.close)
     except BaseException:
         stack.close()
         raise

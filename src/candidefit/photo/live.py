@@ -1,11 +1,10 @@
 """Live video input (``track --source``): :func:`open_source` gives a camera's, a stream's or a
-video file's frames as :class:`candidefit.photo.imaging.VideoFrames` does; a source that stops
-ends the frames with a warning. :func:`pose_line` is the per-frame line printed.
+video file's frames as :class:`candidefit.photo.imaging.VideoFrames`; :func:`pose_line` is the
+per-frame line printed.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import stat
 import time
@@ -15,9 +14,10 @@ from collections.abc import Generator
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.photo.imaging import VideoFrames, c_stderr_silenced, capture_rates
 from candidefit.util.files import file_kind
 
-__all__ = ["SourceFrames", "open_source", "check_source", "source_name", "pose_line"]
+__all__ = ["source_frames", "open_source", "check_source", "source_name", "pose_line"]
 
 
 def _capture_target(source: str) -> int | str:
@@ -53,51 +53,34 @@ def source_name(source: str) -> str:
     return stem or "stream"
 
 
-class SourceFrames:
-    """The frames of an opened source: iterate for ``(index, time_s, frame)``; ``fps`` (30 when
-    undeclared), ``frame_count`` (None for a camera or stream).
-    """
+def source_frames(cap, source: str, first: np.ndarray, fps: float, frame_count: int | None) -> VideoFrames:
+    """The frames of an opened capture ``cap`` from its first frame ``first`` on, timed by the clock
+    (by ``fps`` for a file of ``frame_count`` frames); a source that stops early ends them with a warning."""
 
-    def __init__(self, cap, source: str, first: np.ndarray, fps: float, frame_count: int | None):
-        self.source = source
-        self.fps = fps
-        self.frame_count = frame_count
-        self._cap = cap
-        self._gen = self._frames(first)
-
-    def _frames(self, first: np.ndarray) -> Generator[tuple[int, float, np.ndarray], None, None]:
+    def frames() -> Generator[tuple[int, float, np.ndarray], None, None]:
         t0 = time.perf_counter()
         index, frame = 0, first
         try:
             while True:
-                yield index, time.perf_counter() - t0 if self.frame_count is None else index / self.fps, frame
-                ok, frame = self._cap.read()
+                yield index, time.perf_counter() - t0 if frame_count is None else index / fps, frame
+                ok, frame = cap.read()
                 if not ok or frame is None or frame.size == 0:
                     break
                 index += 1
         finally:
-            self._cap.release()
-        if self.frame_count is None or index + 1 < self.frame_count - 1:  # a live source, or a file cut short
-            warnings.warn(f"{self.source}: the source stopped delivering frames after {index + 1}", stacklevel=2)
+            cap.release()
+        if frame_count is None or index + 1 < frame_count - 1:  # a live source, or a file cut short
+            warnings.warn(f"{source}: the source stopped delivering frames after {index + 1}", stacklevel=2)
 
-    def __iter__(self) -> SourceFrames:
-        return self
-
-    def __next__(self) -> tuple[int, float, np.ndarray]:
-        return next(self._gen)
-
-    def close(self) -> None:
-        """Release the source (also done when the frames run out)."""
-        self._gen.close()
-        self._cap.release()
+    return VideoFrames(frames(), fps, frame_count, cap.release)
 
 
-def open_source(source: str) -> SourceFrames:
-    """Open a camera (digits), a stream URL or a video file with OpenCV and read its first frame;
-    InputError naming the source when it cannot be opened or delivers nothing.
+def open_source(source: str) -> VideoFrames:
+    """Open a camera (digits), a stream URL or a video file with OpenCV and read its first frame
+    (``fps`` 30 when undeclared); InputError naming the source when it cannot be opened or
+    delivers nothing.
     """
     from candidefit.photo.detect import _import_cv2
-    from candidefit.photo.imaging import c_stderr_silenced
 
     cv2 = _import_cv2()
     check_source(source)
@@ -113,11 +96,8 @@ def open_source(source: str) -> SourceFrames:
     if not ok or first is None or first.size == 0:
         cap.release()
         raise InputError(f"source {source!r}: opened, but it delivers no frame", param="source")
-    fps = cap.get(cv2.CAP_PROP_FPS)
-    fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 30.0
-    declared = cap.get(cv2.CAP_PROP_FRAME_COUNT) if isinstance(target, str) else 0
-    count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
-    return SourceFrames(cap, str(source), first, fps, count)
+    fps, count = capture_rates(cv2, cap, 30.0)
+    return source_frames(cap, str(source), first, fps, count if isinstance(target, str) else None)
 
 
 def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: int = 3) -> str:
