@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.fit.checks import rms_radius
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitParameters, FitResult
@@ -102,9 +104,16 @@ def warm_start_point(previous: FitResult, leak: float = WARM_START_LEAK) -> Warm
                              a=(1.0 - float(leak)) * np.asarray(p.a, dtype=float)))
 
 
-def _feature_radius(points: np.ndarray) -> float:
-    """RMS distance of the feature points from their centroid (pixels)."""
-    return float(np.sqrt(np.mean(np.sum((points - points.mean(axis=0)) ** 2, axis=1))))
+def _relative_error(face: FaceFit) -> float | None:
+    """The fit's reprojection error over the landmarks' RMS radius ``ρ`` (None: not finite or ``ρ`` 0)."""
+    r = face.result
+    rho, rmse = rms_radius(r.mesh.landmarks), r.diagnostics.reprojection_rmse_px
+    return rmse / rho if rho > 0 and math.isfinite(rmse) else None
+
+
+def _above_usual(value: float, history: deque, factor: float, slack: float) -> bool:
+    """``value`` above ``factor`` × the median of ``history`` + ``slack`` (never with no history)."""
+    return bool(history) and value > factor * float(np.median(history)) + slack
 
 
 def camera_scale(result: FitResult) -> float | None:
@@ -130,8 +139,8 @@ class WarmStartGuard:
                  box_margin: float = 1.0, history: int = 10):
         self.error_factor, self.error_slack = float(error_factor), float(error_slack)
         self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
-        self._errors: list[float] = []
-        self._scales: list[float] = []
+        self._errors: deque[float] = deque(maxlen=self.history)
+        self._scales: deque[float] = deque(maxlen=self.history)
         self.anchor: FitResult | None = None
 
     def reset(self) -> None:
@@ -142,13 +151,11 @@ class WarmStartGuard:
 
     def record(self, face: FaceFit) -> None:
         """Remember an accepted frame's relative error and camera scale."""
-        r = face.result
-        rho = _feature_radius(r.mesh.landmarks)
-        scale = camera_scale(r)
-        if rho > 0 and math.isfinite(r.diagnostics.reprojection_rmse_px):
-            self._errors = (self._errors + [r.diagnostics.reprojection_rmse_px / rho])[-self.history:]
+        err, scale = _relative_error(face), camera_scale(face.result)
+        if err is not None:
+            self._errors.append(err)
         if scale is not None:
-            self._scales = (self._scales + [scale])[-self.history:]
+            self._scales.append(scale)
 
     def rejection(self, face: FaceFit) -> str | None:
         """Why the warm-started ``face`` is not accepted (``'not finite'``, ``'fit error'``, ``'camera
@@ -159,9 +166,9 @@ class WarmStartGuard:
         scale = camera_scale(r)
         if not (np.all(np.isfinite(verts)) and math.isfinite(r.diagnostics.reprojection_rmse_px)) or scale is None:
             return "not finite"
-        rho = _feature_radius(r.mesh.landmarks)
-        if self._errors and r.diagnostics.reprojection_rmse_px / max(rho, 1e-12) > \
-                self.error_factor * float(np.median(self._errors)) + self.error_slack:
+        rho = rms_radius(r.mesh.landmarks)
+        if _above_usual(r.diagnostics.reprojection_rmse_px / max(rho, 1e-12), self._errors, self.error_factor,
+                        self.error_slack):
             return "fit error"
         if self._scales:
             ratio = scale / float(np.median(self._scales))
@@ -217,7 +224,7 @@ class RedetectionPolicy:
         self._box: tuple[float, float, float, float] | None = None
         self._relation: np.ndarray | None = None
         self._reference: np.ndarray | None = None
-        self._errors: list[float] = []
+        self._errors: deque[float] = deque(maxlen=self.history)
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
                                                                     str | None]:
@@ -244,10 +251,10 @@ class RedetectionPolicy:
             return "no face"
         if rejected is not None:
             return "warm start rejected"
-        err = self._relative_error(face)
+        err = _relative_error(face)
         if err is None:
             return "not finite"
-        if self._errors and err > self.error_factor * float(np.median(self._errors)) + self.error_slack:
+        if _above_usual(err, self._errors, self.error_factor, self.error_slack):
             return "fit error"
         return None
 
@@ -269,9 +276,9 @@ class RedetectionPolicy:
             if self._box is None or np.abs(box - self._box).max() > self.hold * (self._box[2] - self._box[0]):
                 self._box = _float_box(box)
         self._reference = _patch(image, self._box, self.patch)
-        err = self._relative_error(face)
+        err = _relative_error(face)
         if err is not None:
-            self._errors = (self._errors + [err])[-self.history:]
+            self._errors.append(err)
 
     @property
     def face_size(self) -> float | None:
@@ -289,14 +296,6 @@ class RedetectionPolicy:
             return _float_box(lb)
         size = np.maximum(lb[2:] - lb[:2], 1e-9)
         return _float_box(np.tile(lb[:2], 2) + self._relation * np.tile(size, 2))
-
-    @staticmethod
-    def _relative_error(face: FaceFit) -> float | None:
-        r = face.result
-        rho = _feature_radius(r.mesh.landmarks)
-        if not (rho > 0 and math.isfinite(r.diagnostics.reprojection_rmse_px)):
-            return None
-        return r.diagnostics.reprojection_rmse_px / rho
 
 
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
