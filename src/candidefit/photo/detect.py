@@ -230,11 +230,9 @@ def _import_dlib():
 
 
 def _import_cv2():
-    try:
-        import cv2  # noqa: PLC0415
-    except ImportError as exc:
-        raise InputError(f"landmark detection needs OpenCV ({exc}): {INSTALL_HINT}") from None
-    return cv2
+    from candidefit.photo.imaging import _cv2
+
+    return _cv2("landmark detection", INSTALL_HINT)
 
 
 @lru_cache(maxsize=4)
@@ -244,19 +242,11 @@ def _load_model(kind: str, path: str):
 
 
 def _to_rgb(image: np.ndarray) -> np.ndarray:
-    """Contiguous RGB (or grey) uint8 copy of a BGR/grey image, validating its layout."""
-    img = np.asarray(image)
-    if img.dtype != np.uint8:
-        raise InputError(f"an image must be uint8, got {img.dtype}")
-    if img.ndim == 2:
-        return np.ascontiguousarray(img)
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise InputError(f"an image must be HxW (grey), HxWx3 (BGR) or HxWx4 (BGRA), got shape {img.shape}")
-    if min(img.shape[:2]) < 1:
-        raise InputError(f"an image must not be empty, got shape {img.shape}")
+    """Contiguous RGB uint8 copy of a BGR, BGRA or grey image (:func:`~candidefit.photo.imaging.as_bgr`)."""
+    from candidefit.photo.imaging import as_bgr
+
     cv2 = _import_cv2()
-    code = cv2.COLOR_BGR2RGB if img.shape[2] == 3 else cv2.COLOR_BGRA2RGB
-    return np.ascontiguousarray(cv2.cvtColor(img, code))
+    return cv2.cvtColor(as_bgr(image, "an image"), cv2.COLOR_BGR2RGB)
 
 
 @runtime_checkable

@@ -22,7 +22,7 @@ from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_r
 from candidefit.util.paths import opencv_path
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
-           "write_image", "encode_image", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
+           "write_image", "encode_image", "as_bgr", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
            "count_video_frames", "VideoFrames", "capture_rates", "draw_overlay", "mesh_edges", "line_thickness",
            "iter_video_frames", "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
 
@@ -70,14 +70,15 @@ _SHIFT = 4  # fixed-point fraction bits for sub-pixel anti-aliased drawing
 _MAX_COORD = 2**31 / 2**_SHIFT / 4  # keep fixed-point coordinates far from int32 overflow
 
 
-def _cv2():
+def _cv2(needs: str = "image input/output", hint: str = "pip install 'candidefit[image]'"):
+    """OpenCV, or InputError saying what ``needs`` it and the ``hint`` to install it."""
     # FFmpeg's own messages ("moov atom not found", ...) would add lines of noise to our one
     # clear error line per bad video; users can still raise the level through the variable
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
         import cv2  # noqa: PLC0415
     except ImportError as exc:
-        raise InputError(f"image input/output needs OpenCV ({exc}): pip install 'candidefit[image]'") from None
+        raise InputError(f"{needs} needs OpenCV ({exc}): {hint}") from None
     return cv2
 
 
@@ -212,6 +213,16 @@ def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
     return img
 
 
+def as_bgr(image: np.ndarray, what: str = "image") -> np.ndarray:
+    """A uint8 grey, BGR or BGRA image as a contiguous ``HxWx3`` BGR array (InputError naming
+    ``what`` for any other)."""
+    img = _check_image(image, what)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return np.ascontiguousarray(img)
+    cv2 = _cv2()
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR if img.ndim == 3 and img.shape[2] == 4 else cv2.COLOR_GRAY2BGR)
+
+
 def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
     """``image`` encoded in the format of ``suffix`` (``'.png'``, ``'.jpg'``, ...); InputError for an
     unknown suffix (naming ``path``) or a failed encoding.
@@ -302,9 +313,7 @@ def draw_overlay(
     crosses, each joined to its landmark; ``thickness`` default :func:`line_thickness`.
     """
     cv2 = _cv2()
-    img = _check_image(image)
-    out = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 or img.shape[2] == 1 else img[..., :3].copy()
-    out = np.ascontiguousarray(out)
+    out = as_bgr(image).copy()
     t = line_thickness(out.shape) if thickness is None else int(thickness)
     if t < 1:
         raise InputError(f"overlay thickness must be at least 1, got {thickness}")
@@ -577,12 +586,7 @@ class VideoOverlayWriter:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
-        cv2 = _cv2()
-        frame = _check_image(frame, "a video frame")
-        if frame.ndim == 2 or frame.shape[2] == 1:
-            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-        elif frame.shape[2] == 4:
-            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+        frame = as_bgr(frame, "a video frame")
         size = (frame.shape[1], frame.shape[0])
         tmp = self._open_tmp()
         if self._writer is None:
@@ -592,7 +596,7 @@ class VideoOverlayWriter:
             raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
                              f"the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.shown_as)
         try:
-            self._writer.write(np.ascontiguousarray(frame))
+            self._writer.write(frame)
         except OSError as exc:  # PyAV's errors of a file that cannot be written are OSErrors
             raise cannot_write(self.shown_as, exc) from None
         self.frames_written += 1

@@ -157,8 +157,6 @@ class MediaPipeDetector:
         """
         t0 = time.perf_counter()
         rgb = _to_rgb(image)
-        if rgb.ndim == 2:
-            rgb = np.ascontiguousarray(self._cv2.cvtColor(rgb, self._cv2.COLOR_GRAY2RGB))
         h, w = rgb.shape[:2]
         meshes = [self._points(m, w, h) for m in (self._run(self._mesh, rgb).multi_face_landmarks or [])]
         t1 = time.perf_counter()

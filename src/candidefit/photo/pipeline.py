@@ -90,21 +90,13 @@ class ImageFit:
 
 
 def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:
-    from candidefit.photo.imaging import read_image
+    from candidefit.photo.imaging import as_bgr, read_image
 
     if isinstance(image, (str, Path)):
         from candidefit.util.paths import stored_path
 
         return read_image(image, max_pixels), stored_path(image)
-    img = np.asarray(image)
-    if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))) \
-            or min(img.shape[:2]) < 1:
-        raise InputError(f"an image must be a non-empty HxW or HxWx3 uint8 array, got {img.shape} {img.dtype}")
-    if img.ndim == 2 or img.shape[2] == 4:
-        import cv2
-
-        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR if img.ndim == 2 else cv2.COLOR_BGRA2BGR)
-    return img, None
+    return as_bgr(image, "an image"), None
 
 
 def _float_box(box) -> tuple[float, float, float, float]:
