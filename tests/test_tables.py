@@ -16,7 +16,6 @@ from candidefit.io.tables import (
     check_columns,
     long_columns,
     read_track_table,
-    shape_unit_short_ids,
     short_column_names,
     short_columns,
     shorten_row,
@@ -37,7 +36,7 @@ def test_short_names_of_candide3(model):
     assert names["shape:Head height"] == "SU0" and names["shape:Chin width"] == "SU13"
     assert names["animation:AUV11 Jaw drop (AU26/27)"] == "AUV11"
     assert names["animation:FAP 3 open_jaw"] == "FAP3" and names["animation:FAP64 bend_nose"] == "FAP64"
-    assert shape_unit_short_ids(model) == tuple(f"SU{k}" for k in range(14))
+    assert model.shape_unit_ids == tuple(f"SU{k}" for k in range(14))
     # every short id is a plain identifier (usable as a column name in pandas/R/SQL)
     assert all(s.replace("_", "").isalnum() for s in short)
 

@@ -258,10 +258,6 @@ def _failure_line(source: str, item: str | None, error: str) -> str:
     return f"{source} [{item}]: {error}" if item not in (None, source) else f"{source}: {error}"
 
 
-def _settings(config: BatchConfig) -> dict:
-    return config.fingerprint_fields()
-
-
 def _check_fingerprint(out: Path, previous: dataset.Manifest | None, fingerprint: str, settings: dict) -> None:
     if previous is None or previous.get("fingerprint") == fingerprint:
         return
@@ -382,7 +378,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
-    fingerprint, settings = job.config.fingerprint(), _settings(job.config)
+    fingerprint, settings = job.config.fingerprint(), job.config.fingerprint_fields()
     if not resume:
         dataset.remove_dataset(out)
         previous = None

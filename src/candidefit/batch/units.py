@@ -29,9 +29,7 @@ TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converg
 
 def parameter_columns(model) -> tuple[list[str], list[str]]:
     """The columns of the shape and animation parameters: their short ids (``SU0``, ``AUV11``, ...)."""
-    from candidefit.io.tables import shape_unit_short_ids
-
-    return list(shape_unit_short_ids(model)), list(model.animation_unit_ids)
+    return list(model.shape_unit_ids), list(model.animation_unit_ids)
 
 
 def error_message(exc: BaseException) -> str:
@@ -57,13 +55,6 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
     return face_rows(model, [base], [result], [box], [score], [timing], [error])[0]
 
 
-def se_columns(model) -> list[str]:
-    """The units' standard-error columns (:func:`candidefit.photo.rows.se_columns`)."""
-    from candidefit.photo.rows import se_columns as columns
-
-    return columns(model)
-
-
 def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, scores: list, timings: list,
               errors: list) -> list[dict[str, Any]]:
     """The rows of many faces (each list one entry per row), the parameter columns made at once."""
@@ -84,6 +75,8 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
                    t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
                    t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
         if result is None:
+            from candidefit.photo.rows import se_columns
+
             row.update(dict.fromkeys(_RESULT_NAN + tuple(se_columns(model)), math.nan), e_flip=None, converged=None,
                        method=None, warnings="", **nan_params)
         else:

@@ -18,7 +18,6 @@ from candidefit.batch.units import (
     error_message,
     face_row,
     parameter_columns,
-    se_columns,
 )
 from candidefit.fit.options import FitOptions
 from candidefit.io.tablefiles import parquet_bytes
@@ -154,6 +153,8 @@ def _state(model) -> WorkerState:
 
 def columns(model) -> list[str]:
     """The dataset's columns, in order (without the ``input`` partition column)."""
+    from candidefit.photo.rows import se_columns
+
     shape, animation = parameter_columns(model)
     return list(FACE_COLUMNS) + shape + animation + se_columns(model) + list(TAIL_COLUMNS)
 

@@ -15,7 +15,7 @@ from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.util.files import read_regular_file
 
-__all__ = ["BASE_COLUMNS", "SHORT_BASE_COLUMNS", "long_columns", "shape_unit_short_ids", "short_column_names",
+__all__ = ["BASE_COLUMNS", "long_columns", "short_column_names",
            "short_columns", "shorten_row", "short_table", "TABLE_NAMINGS", "action_units_of", "action_unit_map",
            "missing_columns", "check_columns", "current_header",
            "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table"]
@@ -28,8 +28,6 @@ BASE_COLUMNS = ("frame", "time_s", "face_found", "box_x0", "box_y0", "box_x1", "
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal",
                 "e_flip", "e_flipw", "reprojection_rmse_px", "shape_fixed", "warm_start", "detected")
 
-#: Short name of each base column that is renamed: none (they are plain identifiers already).
-SHORT_BASE_COLUMNS: dict[str, str] = {}
 #: The short table's pose names of files written before issue 25 (the same values: degrees about the model's
 #: x, y, z axes; the translation), read as the base columns they are (:func:`current_header`).
 LEGACY_SHORT_BASE_COLUMNS = {"pose_Rx": "pitch_deg", "pose_Ry": "yaw_deg", "pose_Rz": "roll_deg",
@@ -48,17 +46,11 @@ def long_columns(model: CandideModel) -> list[str]:
             + [f"animation:{n}" for n in model.animation_unit_names])
 
 
-def shape_unit_short_ids(model: CandideModel) -> tuple[str, ...]:
-    """Short ids of the shape units, ``SU0`` … ``SU13`` (the model's ``shape_unit_ids``)."""
-    return model.shape_unit_ids
-
-
 def short_column_names(model: CandideModel) -> dict[str, str]:
     """Long column name → short, for every column of :func:`long_columns` (base columns unchanged,
-    shape units :func:`shape_unit_short_ids`, animation units the model's ids); InputError when two
-    units share a short id."""
-    names = {c: SHORT_BASE_COLUMNS.get(c, c) for c in BASE_COLUMNS}
-    names.update({f"shape:{n}": s for n, s in zip(model.shape_unit_names, shape_unit_short_ids(model), strict=True)})
+    the units their model ids ``SU0``, ``AUV11``, ...); InputError when two units share a short id."""
+    names = {c: c for c in BASE_COLUMNS}
+    names.update({f"shape:{n}": s for n, s in zip(model.shape_unit_names, model.shape_unit_ids, strict=True)})
     names.update({f"animation:{n}": s for n, s in zip(model.animation_unit_names, model.animation_unit_ids,
                                                       strict=True)})
     short = list(names.values())

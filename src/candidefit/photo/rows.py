@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from candidefit.fit.prior import e_flip, e_flipw
-from candidefit.io.tables import long_columns, shape_unit_short_ids
+from candidefit.io.tables import long_columns
 from candidefit.model.candide import CandideModel
 
 if TYPE_CHECKING:
@@ -54,7 +54,7 @@ def se_columns(model: CandideModel) -> list[str]:
     >>> se_columns(load_model())[:2], se_columns(load_model())[14]
     (['SU0_se', 'SU1_se'], 'AUV0_se')
     """
-    return [f"{i}_se" for i in shape_unit_short_ids(model) + tuple(model.animation_unit_ids)]
+    return [f"{i}_se" for i in tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)]
 
 
 #: The columns of :func:`result_columns`, in table order.
