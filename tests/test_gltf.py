@@ -317,6 +317,8 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
 
 def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
     pytest.importorskip("cv2")
+    from types import SimpleNamespace
+
     import candidefit.photo.tracking as tracking
     from candidefit.photo.rows import frame_row
     from candidefit.photo.tracking import TrackOptions
@@ -336,8 +338,11 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
         warns: list = []
         files: dict = {}
         (tmp_path / folder).mkdir()
-        with tracking.FileSet(tmp_path / folder, "x.json") as target:
-            tracking._TrackExports(model, gltf=True).write(target, "x", rows, None, files, warns)
+        track = TrackOptions(write_video=False, gltf=True)
+        out = tracking._TrackWriter(clip, tmp_path / folder, "x", 25.0, model, track)
+        loop = SimpleNamespace(rows=rows, fixed_shape=None, openface=[], openface_columns=[])
+        with out.fset as target:
+            out._write_files(target, "x", loop, files, warns)
             target.discard()
         return files, warns
 

@@ -212,7 +212,6 @@ def track_video(
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
                          param="progress")
-    exports = _TrackExports(model, track.columns, bool(track.openface), bool(track.gltf))
     policy = _redetection_policy(detector, track.detect_every)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
@@ -224,7 +223,7 @@ def track_video(
         loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model))
         out = None
         try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
-            out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
+            out = _TrackWriter(video, out_dir, stem, fps, model, track)
             expected = total if max_frames is None else min(total or max_frames, max_frames)
             interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         except BaseException:
@@ -432,60 +431,22 @@ _TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet|openface\.csv|glb)|_overlay\.
 _PARTIAL_FILES = r"_track\.partial\.(csv|parquet|openface\.csv|glb)"
 
 
-@dataclass(frozen=True)
-class _TrackExports:
-    """What a track writes beside its table (:func:`track_video`'s ``columns``, ``openface``,
-    ``gltf``) and the model the rows are of."""
-
-    model: CandideModel
-    columns: str = "long"
-    openface: bool = False
-    gltf: bool = False
-
-    def write(self, target: FileSet, base: str, rows: list, shape: np.ndarray | None, files: dict,
-              warnings_out: list, openface: tuple[list, list] = ([], [])) -> None:
-        """Write the table files (CSV, Parquet when pyarrow imports) and the extra files of
-        ``base`` into ``target``, recording their paths in ``files``; ``openface``: the OpenFace
-        CSV's rows and columns."""
-        out_dir = target.folder
-        table_rows, columns = (short_table(self.model, rows) if self.columns == "short"
-                               else (rows, table_columns(self.model)))
-        names = [f"{base}.csv"] + ([f"{base}.parquet"] if have_pyarrow() else [])
-        temps = [target.temp(n) for n in names]
-        write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
-        files["table"] = [str(out_dir / n) for n in names]
-        if self.openface:
-            text = openface_csv(*openface)
-            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
-        if self.gltf:
-            files["gltf"] = None
-            if not any(r["face_found"] for r in rows):
-                warnings_out.append("no frame has a face: no glTF written")
-                return
-            try:
-                data = track_glb_bytes(self.model, rows, shape)
-            except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
-                warnings_out.append(f"no glTF written: {exc.message}")
-                return
-            files["gltf"] = _write_file(target, f"{base}.glb", data)
-
-
 class _TrackWriter:
     """The output set of a tracked video: the overlay video written frame by frame (if
-    ``write_video``) into the set ``NAME_track.json``, committed with the table and the exports
-    (:meth:`commit`)."""
+    ``track.write_video``) into the set ``NAME_track.json``, committed with the table and the
+    files ``track`` asks for (:meth:`commit`)."""
 
-    def __init__(self, video: Path, out_dir: Path, stem: str, fps, write_video: bool, exports: _TrackExports,
-                 manifest: dict[str, Any] | None) -> None:
+    def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
         from candidefit.photo.imaging import VideoOverlayWriter
 
-        self.video, self.stem, self.exports, self.manifest = video, stem, exports, manifest
-        self.columns = table_columns(exports.model)
+        self.video, self.stem, self.model, self.track = video, stem, model, track
+        self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                             previous=[f"{stem}_track.partial.json"])
         try:
             self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
-                                              shown_as=out_dir / f"{stem}_overlay.mp4") if write_video else None)
+                                              shown_as=out_dir / f"{stem}_overlay.mp4") if track.write_video
+                           else None)
         except BaseException:  # a signal or an error after the temporary file was made
             self.fset.discard()
             raise
@@ -498,7 +459,7 @@ class _TrackWriter:
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
         """Append a frame with the face's wireframe to the overlay video."""
         if self.writer is not None:
-            self.writer.write(_frame_overlay(frame, face, self.exports.model, animation))
+            self.writer.write(_frame_overlay(frame, face, self.model, animation))
 
     def abort(self, exc: BaseException) -> None:
         """Close the overlay video after ``exc`` (it is not kept)."""
@@ -526,11 +487,12 @@ class _TrackWriter:
         out_dir = fset.folder
         partial = interrupted is not None
         files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
+        warned = _track_warnings(wlist, rejected, rows)
         if partial:
             fset.discard()  # the overlay video of the frames done is not kept
             if not rows:
-                return TrackResult(rows, self.columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
-                                   complete=False, interrupted=interrupted, **extra)
+                return TrackResult(rows, self.columns, shape, files, warned, rejected, complete=False,
+                                   interrupted=interrupted, **extra)
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
             base = f"{stem}_track.partial"
         else:
@@ -539,21 +501,41 @@ class _TrackWriter:
                 files["video"] = str(out_dir / f"{stem}_overlay.mp4")
             target, base = fset, f"{stem}_track"
         with target:
-            export_warnings: list[str] = []
-            self.exports.write(target, base, rows, shape, files, export_warnings,
-                               (loop.openface, loop.openface_columns))
+            self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            result = TrackResult(rows, self.columns, shape, files,
-                                 _track_warnings(wlist, rejected, rows) + export_warnings,
-                                 rejected, complete=not partial, interrupted=interrupted, **extra)
+            result = TrackResult(rows, self.columns, shape, files, warned, rejected, complete=not partial,
+                                 interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
-            doc = {"video": stored_path(self.video), **(self.manifest or {}), **result.summary()}
+            doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
             doc.pop("files")
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
 
+    def _write_files(self, target: FileSet, base: str, loop: _FrameLoop, files: dict, warnings_out: list) -> None:
+        """Write ``loop``'s table files (CSV, Parquet when pyarrow imports) and the OpenFace CSV and
+        glTF asked for of ``base`` into ``target``, recording their paths in ``files``."""
+        out_dir, model, rows = target.folder, self.model, loop.rows
+        table_rows, columns = short_table(model, rows) if self.track.columns == "short" else (rows, self.columns)
+        names = [f"{base}.csv"] + ([f"{base}.parquet"] if have_pyarrow() else [])
+        temps = [target.temp(n) for n in names]
+        write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
+        files["table"] = [str(out_dir / n) for n in names]
+        if self.track.openface:
+            text = openface_csv(loop.openface, loop.openface_columns)
+            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
+        if self.track.gltf:
+            files["gltf"] = None
+            if not any(r["face_found"] for r in rows):
+                warnings_out.append("no frame has a face: no glTF written")
+                return
+            try:
+                data = track_glb_bytes(model, rows, loop.fixed_shape)
+            except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
+                warnings_out.append(f"no glTF written: {exc.message}")
+                return
+            files["gltf"] = _write_file(target, f"{base}.glb", data)
 
 def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
     """A video frame with the face's wireframe (with the smoothed actions, if given)."""
