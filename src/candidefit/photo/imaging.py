@@ -229,14 +229,14 @@ def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None)
     """
     cv2 = _cv2()
     image = _check_image(image)
-    if not suffix or not suffix.isascii():
-        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
-    try:
-        ok, buf = cv2.imencode(suffix, image)
-    except cv2.error:
-        ok = False
+    ok = False
+    if suffix and suffix.isascii():
+        try:
+            ok, buf = cv2.imencode(suffix, image)
+        except cv2.error:
+            pass
     if not ok:
-        raise InputError(f"cannot write images of type {suffix!r}; use .png or .jpg", path=path)
+        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
     return buf.tobytes()
 
 
@@ -244,9 +244,7 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     """Write ``image`` (uint8 BGR, BGRA or grey) to ``path`` atomically, the suffix picking the format
     (missing folders are created); returns ``path``; InputError when it cannot.
     """
-    path = Path(path)
-    data = encode_image(image, path.suffix, path)
-    return write_file(path, data)
+    return write_file(path, encode_image(image, Path(path).suffix, path))
 
 
 # --------------------------------------------------------------------------- overlays
@@ -606,11 +604,15 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _verify(self, tmp: Path) -> None:
+    def _short(self, tmp: Path) -> InputError | None:
+        """The error of a finished file without frames, or that reads back fewer than written."""
+        if self.frames_written == 0:
+            return InputError("no frames were written; no video file made", path=self.shown_as)
         n = count_video_frames(tmp)
         if n != self.frames_written:
-            raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
-                             "written (disk full?); no video file made", path=self.shown_as)
+            return InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
+                              "written (disk full?); no video file made", path=self.shown_as)
+        return None
 
     def _release(self) -> InputError | None:
         """Finish the file; the error of one that could not be written (None: finished)."""
@@ -630,17 +632,7 @@ class VideoOverlayWriter:
         if opened is None:
             return False
         stack, tmp = opened
-        err = None
-        if exc_type is None:
-            if released is not None:
-                err = released
-            elif self.frames_written == 0:
-                err = InputError("no frames were written; no video file made", path=self.shown_as)
-            else:
-                try:
-                    self._verify(tmp)
-                except InputError as e:
-                    err = e
+        err = None if exc_type is not None else released or self._short(tmp)
         if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err
