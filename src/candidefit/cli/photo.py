@@ -311,12 +311,6 @@ class _PhotoJob(_Tally):
                                                                 o["overlay"], o["json"]] if p))
 
 
-def _frame_bar() -> ProgressBar:
-    """The progress bar of ``track`` (frames done of the total, frames per second) on stderr, as
-    the ``progress(done, total)`` callback of :func:`candidefit.photo.tracking.track_video`."""
-    return ProgressBar("tracking", "frames", decimals=2)
-
-
 @interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
 @output_kept_only_if_written
 @shared_options()
@@ -436,7 +430,7 @@ class _TrackJob(_Tally):
         from candidefit.photo.live import open_source
         from candidefit.photo.tracking import track_video
 
-        with _frame_bar() as bar:
+        with ProgressBar("tracking", "frames", decimals=2) as bar:
             manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=manifest),
@@ -554,11 +548,11 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
 
 def _demo_table(fitted: list, title: str) -> None:
     """``demo``'s table of the fitted photos on stdout."""
+    from candidefit.photo.live import ypr_text
+
     rows = []
     for path, res in fitted:
-        r, p = res.faces[0].result, pose_of(res.faces[0].result)
-        ypr = " / ".join("-" if p[k] is None else str(round(p[k])) for k in ("yaw", "pitch", "roll"))  # no -0
-        d = r.diagnostics
-        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{d.reprojection_rmse_px:.2f}",
-                     str(d.e_flip), f"{res.timing['total']:.2f}"])
+        d = res.faces[0].result.diagnostics
+        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(res.faces[0].result, " / "),
+                     f"{d.reprojection_rmse_px:.2f}", str(d.e_flip), f"{res.timing['total']:.2f}"])
     console().print(table(title, ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))

@@ -17,7 +17,7 @@ from candidefit.errors import InputError
 from candidefit.photo.imaging import VideoFrames, c_stderr_silenced, capture_rates
 from candidefit.util.files import file_kind
 
-__all__ = ["source_frames", "open_source", "check_source", "source_name", "pose_line"]
+__all__ = ["source_frames", "open_source", "check_source", "source_name", "pose_line", "ypr_text"]
 
 
 def _capture_target(source: str) -> int | str:
@@ -106,10 +106,17 @@ def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: i
     """
     if face is None:
         return f"frame {index}: no face"
-    r = face.result
-    pose = {} if r.pose is None else r.pose.to_dict()
-    ypr = "/".join("-" if pose.get(k) is None else str(round(pose[k])) for k in ("yaw", "pitch", "roll"))  # no -0
-    a = np.asarray(r.parameters.a, dtype=float)
+    a = np.asarray(face.result.parameters.a, dtype=float)
     top = np.argsort(-np.abs(a))[:strongest]
     units = ", ".join(f"{names[k]} {a[k]:+.2f}" for k in top)
-    return f"frame {index}: yaw/pitch/roll {ypr} deg; {units}"
+    return f"frame {index}: yaw/pitch/roll {ypr_text(face.result)} deg; {units}"
+
+
+def ypr_text(result, sep: str = "/") -> str:
+    """Yaw, pitch and roll of a result's head pose in whole degrees joined by ``sep`` (``-``: no pose).
+
+    >>> ypr_text(type("R", (), {"pose": None})())
+    '-/-/-'
+    """
+    pose = {} if result.pose is None else result.pose.to_dict()
+    return sep.join("-" if pose.get(k) is None else str(round(pose[k])) for k in ("yaw", "pitch", "roll"))  # no -0
