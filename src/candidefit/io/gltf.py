@@ -131,11 +131,8 @@ class _Blob:
 
 def _continuous_quaternions(quats: np.ndarray) -> np.ndarray:
     """Flip signs so that consecutive quaternions are in one hemisphere (shortest interpolation)."""
-    out = quats.copy()
-    for k in range(1, len(out)):
-        if float(out[k] @ out[k - 1]) < 0.0:
-            out[k] = -out[k]
-    return out
+    flips = np.where(np.einsum("ij,ij->i", quats[1:], quats[:-1]) < 0.0, -1.0, 1.0)
+    return quats * np.cumprod(np.concatenate([[1.0], flips]))[:, None]
 
 
 def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
@@ -223,15 +220,8 @@ def _held(values: np.ndarray) -> np.ndarray:
     """Each row of ``values`` (F, D) with a non-finite entry replaced by the last finite row
     before it (the first finite row before that one)."""
     good = np.all(np.isfinite(values), axis=1)
-    out = values.copy()
-    first = int(np.argmax(good))
-    last = out[first]
-    for k in range(len(out)):
-        if good[k]:
-            last = out[k]
-        else:
-            out[k] = last
-    return out
+    last = np.maximum.accumulate(np.where(good, np.arange(len(values)), -1))
+    return values[np.where(last < 0, int(np.argmax(good)), last)]
 
 
 def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
