@@ -1,5 +1,5 @@
 """The face detectors by name (``--detector``): to add one, write its factory and settings check
-here and register them in :data:`_DETECTORS` and :data:`_SETTINGS`.
+here and register them in :data:`_DETECTORS`.
 """
 
 from __future__ import annotations
@@ -38,22 +38,18 @@ def _mediapipe_detector(tracking: bool, upsample: int | None, cnn: bool, detect_
     return MediaPipeDetector(tracking=tracking)
 
 
-#: The face detectors by name: (factory, landmark scheme of its detections).
-_DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool, str | float], Any], str]] = {
-    "dlib": (_dlib_detector, "ibug68"),
-    "mediapipe": (_mediapipe_detector, "mediapipe478"),
-}
-#: The check of each detector's settings, without building it (the factory makes it too).
-_SETTINGS: dict[str, Callable[[int | None, bool, str | float], None]] = {
-    "dlib": _dlib_settings,
-    "mediapipe": _mediapipe_settings,
+#: The face detectors by name: (factory, check of its settings without building it, landmark scheme).
+_DETECTORS: dict[str, tuple[Callable[[bool, int | None, bool, str | float], Any],
+                            Callable[[int | None, bool, str | float], None], str]] = {
+    "dlib": (_dlib_detector, _dlib_settings, "ibug68"),
+    "mediapipe": (_mediapipe_detector, _mediapipe_settings, "mediapipe478"),
 }
 
 #: Names :func:`make_detector` accepts.
 DETECTOR_NAMES = tuple(_DETECTORS)
 
 
-def _detector_entry(name: str) -> tuple[Callable[[bool, int | None, bool, str | float], Any], str]:
+def _detector_entry(name: str) -> tuple:
     key = str(name).strip().lower()
     if key not in _DETECTORS:
         raise InputError(f"detector must be one of {', '.join(DETECTOR_NAMES)}, got {name!r}", param="detector")
@@ -66,7 +62,7 @@ def detector_scheme(name: str) -> str:
     >>> detector_scheme("mediapipe")
     'mediapipe478'
     """
-    return _detector_entry(name)[1]
+    return _detector_entry(name)[2]
 
 
 def check_detector_settings(name: str = "dlib", upsample: int | None = None, cnn: bool = False,
@@ -74,8 +70,7 @@ def check_detector_settings(name: str = "dlib", upsample: int | None = None, cnn
     """Refuse (InputError naming the ``param``) what :func:`make_detector` would, without building the
     detector: for a command given detection options that detects nothing.
     """
-    _detector_entry(name)
-    _SETTINGS[str(name).strip().lower()](upsample, cnn, detect_scale)
+    _detector_entry(name)[1](upsample, cnn, detect_scale)
 
 
 def make_detector(name: str = "dlib", *, tracking: bool = False, upsample: int | None = None, cnn: bool = False,
