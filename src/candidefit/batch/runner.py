@@ -315,9 +315,8 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
         inputs = [inputs]
     config = _checked(config if config is not None else BatchConfig(), workers, out, fit_kwargs)
     hooks = hooks if hooks is not None else BatchHooks()
-    lines = _Lines(hooks.report if hooks.report is not None else (lambda _msg: None),
-                   hooks.warn if hooks.warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3)))
-    units = _planned(inputs, config, lines.warn)  # nothing to fit: one error, before any folder or cluster
+    warn = hooks.warn or (lambda msg: warnings.warn(msg, stacklevel=3))
+    units = _planned(inputs, config, warn)  # nothing to fit: one error, before any folder or cluster
     if scheduler:
         check_scheduler(scheduler, SCHEDULER_TIMEOUT_S)  # before any folder is made
     out = Path(out)
@@ -326,7 +325,8 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     if shown_path(out) != os.fspath(out):  # Arrow takes paths as UTF-8 text only
         raise InputError("the folder's name is not UTF-8, which Parquet (Arrow) cannot open; choose another",
                          str(out), param="out")
-    job = _Job(config, model if model is not None else load_model(), out, scheduler, workers, lines, hooks.progress)
+    job = _Job(config, model if model is not None else load_model(), out, scheduler, workers,
+               hooks.progress or (lambda _done, _total: None), hooks.report or (lambda _msg: None), warn)
     with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
         folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
         summary = _run_dataset(job, units, folders, resume, retry_failed)
@@ -351,14 +351,6 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
 
 
 @dataclass(frozen=True)
-class _Lines:
-    """Where a run's lines go: ``report`` (the cluster, the dashboard), ``warn`` (problems)."""
-
-    report: Callable[[str], None]
-    warn: Callable[[str], None]
-
-
-@dataclass(frozen=True)
 class _Job:
     """What a run's steps share: the settings, the model, the dataset folder, the cluster asked
     for, where the lines and the progress go."""
@@ -368,8 +360,9 @@ class _Job:
     out: Path
     scheduler: str | None
     workers: int | None
-    lines: _Lines
-    progress: Callable[[int, int], None] | None
+    progress: Callable[[int, int], None]
+    report: Callable[[str], None]
+    warn: Callable[[str], None]
 
 
 def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool) -> BatchSummary:
@@ -398,7 +391,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary = BatchSummary(output=str(out), units=len(units), units_run=len(todo))
-    if not todo and job.progress is not None:
+    if not todo:
         job.progress(done, total)
     if todo:
         _run_units(job, todo, summary, done, total)
@@ -432,12 +425,11 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
         summary.workers = len(info.get("workers", {}))
         summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
-        job.lines.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
-        job.lines.report(f"dashboard: {summary.dashboard}" if summary.dashboard
+        job.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
+        job.report(f"dashboard: {summary.dashboard}" if summary.dashboard
                          else "dashboard: not available (pip install bokeh)")
         client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
-        if job.progress is not None:
-            job.progress(done, total)
+        job.progress(done, total)
         futures = {client.submit(run_unit, u, job.config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
                    for u in todo}
         for fut in as_completed(list(futures)):
@@ -448,10 +440,9 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
                 data = _error_partition(unit, job.model, exc)
             dataset.write_partition(job.out, unit.key, data)
             for note in partition_warnings(data):  # a worker's warnings, reported here (one line each)
-                job.lines.warn(note)
+                job.warn(note)
             done += unit.n_items
-            if job.progress is not None:
-                job.progress(done, total)
+            job.progress(done, total)
         try:
             summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
         except Exception:  # noqa: BLE001 - a measurement, never a reason to fail
