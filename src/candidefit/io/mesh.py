@@ -1,25 +1,7 @@
 """Mesh I/O: CANDIDE-3 vertices and triangles as a :class:`trimesh.Trimesh`, and mesh files (a fit's
-mesh: :meth:`candidefit.fit.result.FitResult.export`).
-
-Vertex ``i`` of a written file is vertex ``i`` of the model (unused ones kept), with unit normals
-and texture coordinates or colours (docs/formats.md, "Meshes"). What each format keeps when read
-back with :func:`read_mesh`:
-
-========  ======================================================================================
-``.obj``  all vertices in order, faces, vertex colours or texture coordinates (``vt``), normals
-          (``vn``); coordinates to 1e-10 (10 decimals); no material library (one file). Plain
-          ``trimesh.load`` drops unreferenced vertices from an OBJ; :func:`read_mesh` passes
-          ``maintain_order=True``, which keeps them.
-``.ply``  all vertices in order, faces, vertex colours or texture coordinates (``s``, ``t``),
-          normals; coordinates as float32 (binary PLY).
-``.glb``  all vertices in order, faces, vertex colours or texture coordinates, normals, the
-          material; coordinates as float32 (glTF rule).
-``.off``  all vertices in order, faces; coordinates to 1e-10; no colours, normals or uv.
-``.stl``  triangle soup: three vertices per triangle, no sharing, unused vertices lost; float32.
-========  ======================================================================================
-
-``.gltf`` is refused: trimesh writes its buffers as separate files, which cannot be written
-atomically; use ``.glb``."""
+mesh: :meth:`candidefit.fit.result.FitResult.export`); vertex ``i`` of a written file is vertex ``i``
+of the model (unused ones kept). What each format keeps: docs/research/code_notes.md; ``.gltf`` is
+refused (trimesh writes its buffers as separate files, not atomically: use ``.glb``)."""
 
 from __future__ import annotations
 
