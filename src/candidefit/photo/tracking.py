@@ -252,10 +252,8 @@ def _redetection_policy(detector, detect_every: int) -> RedetectionPolicy:
     """Detect every ``detect_every`` frames; every frame with a detector that can only scan."""
     from candidefit.photo.detect import BoxLandmarker
 
-    policy = RedetectionPolicy(detect_every)
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
-    return policy
+    policy = RedetectionPolicy(detect_every)  # checked whatever the detector
+    return policy if isinstance(detector, BoxLandmarker) else RedetectionPolicy(1)
 
 
 def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | None, expected: int | None,
@@ -327,19 +325,18 @@ class _FrameLoop:
         self.previous = face.result if face is not None else None
         if reason is not None:
             self.rejected.append((index, reason))
-        if face is not None:
-            self.guard.record(face)
-        else:
-            self.guard.reset()
         animation = None
         if face is not None:
+            self.guard.record(face)
             if self.fixed_shape is None:
                 self.shapes.append(face.result.parameters.s.copy())
                 if self.identity is not None:
                     self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
-        elif self.smoother is not None:
-            self.smoother.reset()
+        else:
+            self.guard.reset()
+            if self.smoother is not None:
+                self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
