@@ -324,10 +324,13 @@ def test_progress_callback_counts_every_frame_without_rich(annotated_face, model
 
 
 def test_cli_frame_bar_draws_the_counts_on_stderr(capsys, monkeypatch):
-    """The command line's bar (cli.photo._frame_bar), fed as track_video feeds it: drawn on
-    stderr (a terminal: FORCE_COLOR) from the first call, stopped when its block ends, the last
-    count shown."""
-    from candidefit.cli.photo import _frame_bar
+    """The command line's bar of track (cli.common.ProgressBar as cli.photo makes it), fed as
+    track_video feeds it: drawn on stderr (a terminal: FORCE_COLOR) from the first call, stopped
+    when its block ends, the last count shown."""
+    from candidefit.cli.common import ProgressBar
+
+    def _frame_bar():
+        return ProgressBar("tracking", "frames", decimals=2)
 
     monkeypatch.setenv("FORCE_COLOR", "1")
     monkeypatch.setenv("TERM", "xterm")
