@@ -206,8 +206,9 @@ class WorkerPool:
         """After ``exc`` (Ctrl-C, a dead worker, an error of a task): the workers terminated at
         once; a dead worker (``BrokenProcessPool``) raised as one CandidefitError."""
         self._terminate()
-        if isinstance(exc, BrokenProcessPool):
-            raise _dead_worker(self.what, exc) from None
+        if isinstance(exc, BrokenProcessPool):  # killed: out of memory, a signal
+            raise CandidefitError(f"{self.what} worker process died ({exc}); nothing was written; "
+                                  "try fewer jobs") from None
 
     @property
     def running(self) -> bool:
@@ -263,11 +264,6 @@ class WorkerPool:
 
     def __exit__(self, *exc_info) -> None:
         self.close()
-
-
-def _dead_worker(what: str, exc: BaseException) -> CandidefitError:
-    """The one error of a worker that died (killed: out of memory, a signal)."""
-    return CandidefitError(f"{what} worker process died ({exc}); nothing was written; try fewer jobs")
 
 
 def _shutdown_in_owner(ex: ProcessPoolExecutor, owner_pid: int) -> None:
