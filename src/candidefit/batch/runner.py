@@ -100,11 +100,6 @@ def _have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
-def _require_dask() -> None:
-    if not (_have("distributed") and _have("pyarrow") and _have("pandas")):
-        raise InputError("the batch needs dask.distributed, pyarrow and pandas: pip install 'candidefit[batch]'")
-
-
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while inside (main thread only): the workers started meanwhile inherit it, so a
@@ -310,7 +305,8 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     from candidefit.model.lookup import load_model
 
     t0 = time.perf_counter()
-    _require_dask()
+    if not (_have("distributed") and _have("pyarrow") and _have("pandas")):
+        raise InputError("the batch needs dask.distributed, pyarrow and pandas: pip install 'candidefit[batch]'")
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     config = _checked(config if config is not None else BatchConfig(), workers, out, fit_kwargs)

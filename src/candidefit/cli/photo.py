@@ -162,10 +162,12 @@ def fit(
     \b
     candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]"""
+    from candidefit.fit.result import MESH_FRAMES
     from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import FaceSearch
 
-    _check_mesh_frame(mesh_frame)
+    if mesh_frame not in MESH_FRAMES:
+        raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
     check_gltf(gltf)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
@@ -188,13 +190,6 @@ def fit(
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     job.run(inputs, [p if p is not None else landmarks for p in inputs], **fit_kw)
     job.finish(json_out, "images")
-
-
-def _check_mesh_frame(mesh_frame: str) -> None:
-    from candidefit.fit.result import MESH_FRAMES
-
-    if mesh_frame not in MESH_FRAMES:
-        raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
 
 
 def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple[int, int] | None,

@@ -204,6 +204,7 @@ def track_video(
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
     """
+    from candidefit.photo.detect import BoxLandmarker
     from candidefit.photo.imaging import iter_video_frames
 
     model = model if model is not None else load_model()
@@ -212,7 +213,9 @@ def track_video(
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
                          param="progress")
-    policy = _redetection_policy(detector, track.detect_every)
+    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
+    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
+        policy = RedetectionPolicy(1)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
@@ -246,14 +249,6 @@ def _check_identity(identity, model: CandideModel):
         raise InputError(f"identity must be 'joint', 'auto' or {model.n_shape_units} finite shape parameters, "
                          f"got {identity!r}", param="identity")
     return shape
-
-
-def _redetection_policy(detector, detect_every: int) -> RedetectionPolicy:
-    """Detect every ``detect_every`` frames; every frame with a detector that can only scan."""
-    from candidefit.photo.detect import BoxLandmarker
-
-    policy = RedetectionPolicy(detect_every)  # checked whatever the detector
-    return policy if isinstance(detector, BoxLandmarker) else RedetectionPolicy(1)
 
 
 def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | None, expected: int | None,

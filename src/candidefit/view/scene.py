@@ -331,11 +331,6 @@ def _parquet_rows(path: Path) -> tuple[list[str], list[tuple[int, list[Any]]]]:
     return header, [(k + 1, list(cells)) for k, cells in enumerate(zip(*columns, strict=True))]
 
 
-def _broken_rows_note(broken: Sequence[int], n_rows: int, where: str) -> str:
-    return (f"{len(broken)} of {n_rows} rows are ragged or hold values that are not numbers (the first: {where} "
-            f"{broken[0]}); shown as far as they can be read (no pose: no mesh over the video)")
-
-
 def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
     """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
     ``background`` (default the manifest's ``video``). InputError for another format, missing
@@ -350,7 +345,9 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     notes: list[str] = []
     broken = [place for place, r in body if _row_is_broken(r, cols, len(header), model)]
     if broken:
-        notes.append(_broken_rows_note(broken, len(body), "row" if parquet else "line"))
+        notes.append(f"{len(broken)} of {len(body)} rows are ragged or hold values that are not numbers (the first: "
+                     f"{'row' if parquet else 'line'} {broken[0]}); shown as far as they can be read (no pose: no "
+                     "mesh over the video)")
     strict = background is not None
     video, note = _track_video(path, model)
     if background is None:
