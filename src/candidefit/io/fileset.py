@@ -107,11 +107,6 @@ class FileSet:
             raise InputError(f"cannot write into output folder: {exc.strerror or exc}", self.folder) from None
         return self._temps[name]
 
-    @property
-    def names(self) -> list[str]:
-        """File names of the set (the manifest excluded), in the order they were added."""
-        return list(self._temps)
-
     def discard(self) -> None:
         """Remove every temporary file not committed."""
         for tmp in self._temps.values():

@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 
@@ -53,8 +52,6 @@ class MediaPipeDetector:
     ``crop_fallback``: mesh a crop around every face the full-range detector finds and the mesh
     missed. :meth:`close` it (or use it as a context manager) when done.
     """
-
-    name = "mediapipe"
 
     def __init__(self, tracking: bool = False, max_faces: int = 4, refine_landmarks: bool = True,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
@@ -181,8 +178,3 @@ class MediaPipeDetector:
         total = time.perf_counter() - t0
         self.last_timing = {"detection": detection_time, "landmarks": total - detection_time}
         return dets
-
-    def describe(self) -> dict[str, Any]:
-        """The detector's settings (for a JSON report)."""
-        return {"detector": self.name, "scheme": self.scheme, "tracking": self.tracking,
-                "max_faces": self.max_faces}
