@@ -311,7 +311,7 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
         assert next(csv.reader(fh)) == long_columns(model) + se_columns(model) + ["warnings"]
     assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
     assert "gltf" not in res.files and "openface" not in res.files
-    with pytest.raises(InputError, match="columns must be one of long, short"):
+    with pytest.raises(InputError, match="columns must be long or short"):
         track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, columns="tiny"))
 
 
@@ -416,4 +416,6 @@ def test_cli_track_gltf_openface_short(shared_dir, model, fast_detector, tmp_pat
     with open(out / "clip_track.openface.csv", newline="") as fh:
         assert [row["success"] for row in csv.DictReader(fh, skipinitialspace=True)] == ["1", "1", "1"]
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--columns", "tiny"])
-    assert r.exit_code != 0 and "--columns must be long or short" in str(r.exception)
+    from candidefit.cli.common import cli_message
+
+    assert r.exit_code != 0 and "--columns must be long or short" in cli_message(r.exception)  # (main's line)

@@ -341,7 +341,7 @@ def track(
     from candidefit.photo.outputs import check_output_dir, output_names
     from candidefit.photo.tracking import TrackOptions
 
-    _check_track_options(columns, smooth, settle_frames)
+    TrackOptions(settle_frames, smooth=smooth, columns=columns).checked()  # before any video is opened
     check_gltf(gltf)
     options = fitting.options()
     m = load_model(model)
@@ -372,18 +372,6 @@ def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
         return list(videos or [])
     check_source(source)
     return [Path(source_name(source))]
-
-
-def _check_track_options(columns: str, smooth: float | None, settle_frames: int) -> None:
-    """Refuse a bad ``--columns``, ``--smooth`` or ``--settle-frames`` before any video is opened."""
-    from candidefit.photo.warmstart import ExponentialSmoother
-
-    if columns not in ("long", "short"):
-        raise InputError(f"--columns must be long or short, got {columns!r}")
-    if smooth is not None:
-        ExponentialSmoother(smooth)  # its check, naming smooth
-    if settle_frames < 1:
-        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
 
 
 class _TrackJob(_Tally):

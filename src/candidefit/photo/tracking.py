@@ -83,12 +83,13 @@ class TrackOptions:
     identity: Any = None
 
     def checked(self) -> TrackOptions:
-        """These options; InputError naming a bad ``settle_frames`` or ``columns``."""
+        """These options; InputError naming a bad ``columns``, ``smooth`` or ``settle_frames``."""
+        if self.columns not in TABLE_NAMINGS:
+            raise InputError(f"columns must be {' or '.join(TABLE_NAMINGS)}, got {self.columns!r}", param="columns")
+        if self.smooth is not None:
+            ExponentialSmoother(self.smooth)  # its check, naming smooth
         if self.settle_frames < 1:
             raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
-        if self.columns not in TABLE_NAMINGS:
-            raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {self.columns!r}",
-                             param="columns")
         return self
 
 
