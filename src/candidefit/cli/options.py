@@ -1,10 +1,6 @@
 """The options that several commands take, declared once: the fitting options (:class:`Fitting`),
-the detection options (:class:`Detection`) and the others (``MaxPixelsOpt`` ...).
-
-A command takes ``fitting: Fitting = Fitting()`` (``detection: Detection = Detection()``) and is
-decorated with :func:`shared_options`: Typer sees one option per field, the command gets the
-object, whose :meth:`Fitting.options` are the FitOptions and :meth:`Detection.detector` the
-detector, checked before any input is read."""
+the detection options (:class:`Detection`), each expanded by :func:`shared_options` into one option
+per field, and the others (``MaxPixelsOpt`` ...)."""
 
 from __future__ import annotations
 

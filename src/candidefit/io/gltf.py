@@ -1,13 +1,7 @@
-"""glTF 2.0 binary (``.glb``) export of a fitted face with the animation units as morph targets.
-
-One node with one mesh: the base ``v̄ + S·s`` (every vertex in model order, unit normals, the
-triangles wound outwards, one double-sided material), one morph target per animation unit
-(column ``k`` of ``A``, named by its short id in ``mesh.extras.targetNames``) so that
-``base + Σ a_k target_k = v̂`` (Eq. 1), the default weights ``a``, the head pose as the node
-transform ``world = F (R X + t)`` (``F = diag(1, -1, -1)``: glTF's axes, a frontal face the
-identity), and for a track one animation with one keyframe per frame (docs/formats.md, "glTF").
-Only this module imports pygltflib (``pip install 'candidefit[gltf]'``); :func:`read_glb` reads
-the files back."""
+"""glTF 2.0 binary (``.glb``) export of a fitted face: the base ``v̄ + S·s``, one morph target per
+animation unit so that ``base + Σ a_k target_k = v̂`` (Eq. 1), the head pose as the node transform and
+for a track one keyframe per frame (docs/formats.md, "glTF"); :func:`read_glb` reads the files back.
+Only this module imports pygltflib (``pip install 'candidefit[gltf]'``)."""
 
 from __future__ import annotations
 

@@ -11,12 +11,10 @@ __all__ = ["fit_each"]
 
 def fit_each(inputs: Sequence, detector=None, then: Callable[[int, Any], Any] | None = None,
              **fit_kwargs) -> Iterator[tuple[Any, Any]]:
-    """Fit each input in turn with :func:`~candidefit.photo.pipeline.fit_image` (one model's
-    Fitters shared by all: ``start``'s, else new ones) and yield ``(input, outcome)``: the :class:`ImageFit`, or
-    ``then(k, fit)`` when given (``k``: the input's index; e.g. write its outputs), or the exception
-    that stopped this input (the others still go on; an interruption is not caught).
-
-    ``fit_kwargs`` go to every ``fit_image`` call (``model=``, ``options=``, ``search=`` ...).
+    """Fit each input in turn with :func:`~candidefit.photo.pipeline.fit_image` (``fit_kwargs``: its
+    keywords; one model's Fitters shared by all) and yield ``(input, outcome)``: the :class:`ImageFit`,
+    or ``then(k, fit)`` when given (``k``: the input's index), or the exception that stopped this
+    input (the others still go on; an interruption is not caught).
 
     >>> [(path, type(outcome).__name__) for path, outcome in fit_each(["missing.jpg"])]
     [('missing.jpg', 'InputError')]

@@ -51,9 +51,8 @@ class TrackOptions:
     """How :func:`track_video` tracks and what it writes.
 
     ``settle_frames``: frames with a face whose median shape is then fixed (``share_shape``);
-    ``warm_start``: once the shape is fixed, start each fit from the last cold fit (the frames until
-    then and the first with the fixed shape are fitted cold, docs/tracking.md); ``smooth``: α in (0,
-    1] of the :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face
+    ``warm_start``: once the shape is fixed, start each fit from the last cold fit; ``smooth``: α in
+    (0, 1] of the :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face
     detection to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``:
     ``'long'`` or ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
     ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the video's
@@ -190,11 +189,9 @@ def track_video(
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
-    and ``NAME_track.json`` as one set (docs/tracking.md).
+    and ``NAME_track.json`` as one set (warm starts and re-detection: docs/tracking.md).
 
-    Each frame is fitted from the previous frame's result when the :class:`WarmStartGuard` accepts
-    it (else cold), and detected when the :class:`RedetectionPolicy` says so (else its landmarks are
-    placed in the previous face's box). ``model``, ``options``, ``fit_kwargs`` as for
+    ``model``, ``options``, ``fit_kwargs`` as for
     :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
     (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
     ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then

@@ -61,9 +61,8 @@ DETECT_EVERY_DEFAULT = 30
 WARM_START_LEAK = 0.3
 
 
-#: Outer iterations of every warm-started fit, with no ``tol`` stop: whether it stopped after 2 or 3
-#: moved the eyes-closed reading more than a blink did (docs/tracking.md; 5: measured frontier of
-#: blinks against the still face, docs/research/unit_semantics.md "Blinks").
+#: Outer iterations of every warm-started fit, with no ``tol`` stop (why: docs/tracking.md; why 5:
+#: docs/research/unit_semantics.md "Blinks").
 WARM_ITERATIONS = 5
 
 
