@@ -4,6 +4,7 @@ help classes."""
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import sys
@@ -46,35 +47,30 @@ def env_shared(folder: str):
     return Path(root) / folder if root else None
 
 
+@functools.lru_cache(maxsize=1)
 def flag_names() -> dict[str, str]:
     """The flag of each parameter of every command, read from the commands' own declarations
     (its longest name: ``lambda_t`` → ``--lambda``; an argument only where no option has the
     name: its metavar), and of the library arguments of :data:`ALIASES`: how :func:`cli_message`
     names the argument of an error."""
-    global _FLAGS
-    if _FLAGS is None:
-        from candidefit.cli.app import app
+    from candidefit.cli.app import app
 
-        options: dict[str, str] = {}
-        arguments: dict[str, str] = {}
+    options: dict[str, str] = {}
+    arguments: dict[str, str] = {}
 
-        def walk(command) -> None:
-            for p in command.params:
-                long = [o for o in p.opts if o.startswith("--")]
-                if long:
-                    options.setdefault(p.name, max(long, key=len))
-                else:
-                    arguments.setdefault(p.name, (p.metavar or p.name).upper())
-            for sub in getattr(command, "commands", {}).values():
-                walk(sub)
+    def walk(command) -> None:
+        for p in command.params:
+            long = [o for o in p.opts if o.startswith("--")]
+            if long:
+                options.setdefault(p.name, max(long, key=len))
+            else:
+                arguments.setdefault(p.name, (p.metavar or p.name).upper())
+        for sub in getattr(command, "commands", {}).values():
+            walk(sub)
 
-        walk(typer.main.get_command(app))
-        table = {**arguments, **options}
-        _FLAGS = {**table, **{lib: table[name] for lib, name in ALIASES.items()}}
-    return _FLAGS
-
-
-_FLAGS: dict[str, str] | None = None
+    walk(typer.main.get_command(app))
+    table = {**arguments, **options}
+    return {**table, **{lib: table[name] for lib, name in ALIASES.items()}}
 
 
 def cli_message(exc) -> str:
@@ -183,7 +179,6 @@ def interruptible(tail: str = "the input in progress was not written"):
     """Decorator: run the command with SIGINT and SIGTERM raising
     :class:`candidefit.util.signals.Interrupted`; an interruption is one line
     (``candidefit: interrupted (SIGTERM): ..., TAIL``) and exit status ``128 + signal``."""
-    import functools
     import signal
 
     def stuck(signum: int) -> None:
@@ -214,8 +209,6 @@ def interruptible(tail: str = "the input in progress was not written"):
 def output_kept_only_if_written(command):
     """Decorator of a command with an ``output`` folder: a folder it created stays only if
     something was written into it."""
-    import functools
-
     @functools.wraps(command)
     def run(*args, **kwargs):
         with output_folder(kwargs.get("output")):

@@ -1,11 +1,6 @@
 """``candidefit evaluate DATA``: the evaluation of the paper's fitting variants, one subcommand per
-data set (``synthetic``, ``real``, ``muct``, ``aflw2000``, ``prior``), each with its own options.
-
-Each prints its tables (or, with ``--json``, one JSON object on stdout), shows a progress bar on
-stderr and with ``-o DIR`` (checked before the run) writes its report, plots and data. The old
-spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line naming
-the new one. ``--jobs`` above the usable CPUs is capped with one warning line; Ctrl-C exits with
-130, SIGTERM with 143 (the workers are ended)."""
+data set, each printing its tables (or one JSON object) and with ``-o DIR`` writing its report; the
+old spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line."""
 
 from __future__ import annotations
 
