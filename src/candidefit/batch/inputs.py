@@ -32,16 +32,13 @@ def unit_files(unit: WorkUnit) -> tuple[str, ...]:
 
 
 def _hash(path: str, size: int) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
         if size <= FULL_HASH_BYTES:
-            for block in iter(lambda: f.read(_SAMPLE), b""):
-                h.update(block)
-        else:
-            h.update(f.read(_SAMPLE))
-            f.seek(size - _SAMPLE)
-            h.update(f.read(_SAMPLE))
-            h.update(str(size).encode())
+            return hashlib.file_digest(f, "sha256").hexdigest()
+        h = hashlib.sha256(f.read(_SAMPLE))
+        f.seek(size - _SAMPLE)
+        h.update(f.read(_SAMPLE))
+        h.update(str(size).encode())
     return h.hexdigest()
 
 

@@ -41,13 +41,8 @@ def _folder_lock(folder: Path) -> Iterator[None]:
 
 
 def _sha256(path: Path) -> tuple[int, str]:
-    h = hashlib.sha256()
-    n = 0
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-            n += len(block)
-    return n, h.hexdigest()
+        return os.fstat(f.fileno()).st_size, hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def listed_files(manifest: str | Path) -> list[str]:
