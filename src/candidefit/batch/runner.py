@@ -8,7 +8,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -165,16 +165,10 @@ class _Cluster:
         try:
             if self.client is not None and self.cluster is not None:
                 _on_workers(self.client, _silence_worker_logs)  # our own workers only, never a user's cluster's
-            if self.client is not None:
-                try:
-                    self.client.close()
-                except Exception:  # noqa: BLE001 - closing what may already be gone
-                    pass
-            if self.cluster is not None:
-                try:
-                    self.cluster.close()
-                except Exception:  # noqa: BLE001
-                    pass
+            for part in (self.client, self.cluster):
+                if part is not None:
+                    with suppress(Exception):  # closing what may already be gone
+                        part.close()
         finally:
             self.client = self.cluster = None
             restore()
@@ -211,10 +205,8 @@ def _on_workers(client, function, seconds: float = 5.0) -> None:
     import threading
 
     def call() -> None:
-        try:
+        with suppress(Exception):  # a worker gone meanwhile: nothing to silence there
             client.run(function, on_error="ignore")
-        except Exception:  # noqa: BLE001 - a worker gone meanwhile: nothing to silence there
-            pass
 
     t = threading.Thread(target=call, daemon=True)
     t.start()
@@ -439,10 +431,8 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
                 job.warn(note)
             done += unit.n_items
             job.progress(done, total)
-        try:
+        with suppress(Exception):  # a measurement, never a reason to fail
             summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
-        except Exception:  # noqa: BLE001 - a measurement, never a reason to fail
-            pass
     return done
 
 

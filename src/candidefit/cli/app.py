@@ -9,7 +9,7 @@ import signal
 import sys
 import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -217,12 +217,10 @@ def model_path(model: Path | None = ModelOpt):
 def _one_blas_thread() -> None:
     """One BLAS thread: fits work on matrices of a few hundred entries (OpenBLAS's threads: 3x
     slower on 2 cores); worker processes give the parallelism."""
-    try:
+    with suppress(Exception):  # a speed setting, never a reason to fail
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(limits=1, user_api="blas")
-    except Exception:  # noqa: BLE001 - a speed setting, never a reason to fail
-        pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -354,11 +352,8 @@ def _interrupted() -> int:
 
 def _silence_stdout() -> None:
     """Point stdout at the null device so that the interpreter's final flush cannot fail."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-    except (OSError, ValueError):
-        pass
+    with suppress(OSError, ValueError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 if __name__ == "__main__":  # pragma: no cover

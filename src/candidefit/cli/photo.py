@@ -457,11 +457,10 @@ def _track_entry(res) -> dict:
     d["outputs"] = files
     if files.get("json"):
         import json
+        from contextlib import suppress
 
-        try:
+        with suppress(OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
             d["outputs"] = json.loads(Path(files["json"]).read_text(encoding="utf-8"))["outputs"]
-        except (OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
-            pass
     return d
 
 

@@ -7,7 +7,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Literal
 
@@ -31,10 +31,8 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         yield
         return
     try:
-        try:
+        with suppress(OSError):  # a file system without flock: commit unlocked
             fcntl.flock(fd, fcntl.LOCK_EX)
-        except OSError:  # a file system without flock: commit unlocked
-            pass
         yield
     finally:
         os.close(fd)  # releases the lock

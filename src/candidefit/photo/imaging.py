@@ -9,7 +9,7 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Generator, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, suppress
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
@@ -231,10 +231,8 @@ def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None)
     image = _check_image(image)
     ok = False
     if suffix and suffix.isascii():
-        try:
+        with suppress(cv2.error):
             ok, buf = cv2.imencode(suffix, image)
-        except cv2.error:
-            pass
     if not ok:
         raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
     return buf.tobytes()

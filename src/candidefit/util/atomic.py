@@ -10,7 +10,7 @@ import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from candidefit.errors import InputError
@@ -39,10 +39,7 @@ def temp_path(folder: str | Path, suffix: str = "") -> Path:
 
 
 def _unlink(path: str | Path) -> None:
-    try:
-        os.unlink(path)
-    except FileNotFoundError:
-        pass
+    Path(path).unlink(missing_ok=True)
 
 
 def _umask() -> int:
@@ -151,12 +148,10 @@ def remove_stale_temp_files(folder: str | Path) -> list[Path]:
         if m is None or _pid_running(int(m.group(1))):
             continue
         p = Path(folder) / name
-        try:
+        with suppress(OSError):
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
             else:
                 p.unlink()
             removed.append(p)
-        except OSError:
-            pass
     return removed
