@@ -173,10 +173,9 @@ class WarmStartGuard:
             ratio = scale / float(np.median(self._scales))
             if not (1.0 / self.scale_factor <= ratio <= self.scale_factor):
                 return "camera scale"
-        x0, y0, x1, y1 = face.box
-        mx, my = self.box_margin * (x1 - x0), self.box_margin * (y1 - y0)
-        if np.any(verts[:, 0] < x0 - mx) or np.any(verts[:, 0] > x1 + mx) or \
-                np.any(verts[:, 1] < y0 - my) or np.any(verts[:, 1] > y1 + my):
+        lo, hi = np.array(face.box[:2]), np.array(face.box[2:])
+        margin = self.box_margin * (hi - lo)
+        if np.any(verts < lo - margin) or np.any(verts > hi + margin):
             return "mesh outside the face box"
         return None
 
