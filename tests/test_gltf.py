@@ -311,12 +311,14 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
         assert next(csv.reader(fh)) == long_columns(model) + se_columns(model) + ["warnings"]
     assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
     assert "gltf" not in res.files and "openface" not in res.files
-    with pytest.raises(InputError, match="columns must be one of long, short"):
+    with pytest.raises(InputError, match="columns must be long or short"):
         track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, columns="tiny"))
 
 
 def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
     pytest.importorskip("cv2")
+    from types import SimpleNamespace
+
     import candidefit.photo.tracking as tracking
     from candidefit.photo.rows import frame_row
     from candidefit.photo.tracking import TrackOptions
@@ -336,8 +338,11 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
         warns: list = []
         files: dict = {}
         (tmp_path / folder).mkdir()
-        with tracking.FileSet(tmp_path / folder, "x.json") as target:
-            tracking._TrackExports(model, gltf=True).write(target, "x", rows, None, files, warns)
+        track = TrackOptions(write_video=False, gltf=True)
+        out = tracking._TrackWriter(clip, tmp_path / folder, "x", 25.0, model, track)
+        loop = SimpleNamespace(rows=rows, fixed_shape=None, openface=[], openface_columns=[])
+        with out.fset as target:
+            out._write_files(target, "x", loop, files, warns)
             target.discard()
         return files, warns
 
@@ -411,4 +416,6 @@ def test_cli_track_gltf_openface_short(shared_dir, model, fast_detector, tmp_pat
     with open(out / "clip_track.openface.csv", newline="") as fh:
         assert [row["success"] for row in csv.DictReader(fh, skipinitialspace=True)] == ["1", "1", "1"]
     r = CliRunner().invoke(app, ["track", str(clip), "-o", str(out), "--columns", "tiny"])
-    assert r.exit_code != 0 and "--columns must be long or short" in str(r.exception)
+    from candidefit.cli.common import cli_message
+
+    assert r.exit_code != 0 and "--columns must be long or short" in cli_message(r.exception)  # (main's line)

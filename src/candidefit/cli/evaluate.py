@@ -1,11 +1,6 @@
 """``candidefit evaluate DATA``: the evaluation of the paper's fitting variants, one subcommand per
-data set (``synthetic``, ``real``, ``muct``, ``aflw2000``, ``prior``), each with its own options.
-
-Each prints its tables (or, with ``--json``, one JSON object on stdout), shows a progress bar on
-stderr and with ``-o DIR`` (checked before the run) writes its report, plots and data. The old
-spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line naming
-the new one. ``--jobs`` above the usable CPUs is capped with one warning line; Ctrl-C exits with
-130, SIGTERM with 143 (the workers are ended)."""
+data set, each printing its tables (or one JSON object) and with ``-o DIR`` writing its report; the
+old spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line."""
 
 from __future__ import annotations
 
@@ -21,7 +16,6 @@ from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     ProgressBar,
-    capped_to_cpus,
     console,
     env_shared,
     interruptible,
@@ -95,12 +89,13 @@ def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
+    from candidefit.util.workers import capped_jobs
 
     if output is not None:
         if plots and find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
             raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
         check_output_dir(output)
-    return load_model(model), capped_to_cpus(jobs, "--jobs")
+    return load_model(model), capped_jobs(jobs, "--jobs", warning_line)
 
 
 def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show, progress: bool = True) -> None:

@@ -158,10 +158,12 @@ def fit(
     \b
     candidefit fit IMAGE... [-o DIR] [--all-faces | --same-person] [--landmarks FILE] [--json]
     candidefit fit --landmarks FILE (--image IMAGE | --image-size W H) [--method M] [--json] [-o DIR]"""
+    from candidefit.fit.result import MESH_FRAMES
     from candidefit.model.lookup import load_model
     from candidefit.photo.pipeline import FaceSearch
 
-    _check_mesh_frame(mesh_frame)
+    if mesh_frame not in MESH_FRAMES:
+        raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
     check_gltf(gltf)
     images = _fit_photos(images, image, image_size, landmarks)
     if same_person:
@@ -184,13 +186,6 @@ def fit(
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     job.run(inputs, [p if p is not None else landmarks for p in inputs], **fit_kw)
     job.finish(json_out, "images")
-
-
-def _check_mesh_frame(mesh_frame: str) -> None:
-    from candidefit.fit.result import MESH_FRAMES
-
-    if mesh_frame not in MESH_FRAMES:
-        raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
 
 
 def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple[int, int] | None,
@@ -308,12 +303,6 @@ class _PhotoJob(_Tally):
                                                                 o["overlay"], o["json"]] if p))
 
 
-def _frame_bar() -> ProgressBar:
-    """The progress bar of ``track`` (frames done of the total, frames per second) on stderr, as
-    the ``progress(done, total)`` callback of :func:`candidefit.photo.tracking.track_video`."""
-    return ProgressBar("tracking", "frames", decimals=2)
-
-
 @interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
 @output_kept_only_if_written
 @shared_options()
@@ -349,7 +338,7 @@ def track(
     from candidefit.photo.outputs import check_output_dir, output_names
     from candidefit.photo.tracking import TrackOptions
 
-    _check_track_options(columns, smooth, settle_frames)
+    TrackOptions(settle_frames, smooth=smooth, columns=columns).checked()  # before any video is opened
     check_gltf(gltf)
     options = fitting.options()
     m = load_model(model)
@@ -380,18 +369,6 @@ def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
         return list(videos or [])
     check_source(source)
     return [Path(source_name(source))]
-
-
-def _check_track_options(columns: str, smooth: float | None, settle_frames: int) -> None:
-    """Refuse a bad ``--columns``, ``--smooth`` or ``--settle-frames`` before any video is opened."""
-    from candidefit.photo.warmstart import ExponentialSmoother
-
-    if columns not in ("long", "short"):
-        raise InputError(f"--columns must be long or short, got {columns!r}")
-    if smooth is not None:
-        ExponentialSmoother(smooth)  # its check, naming smooth
-    if settle_frames < 1:
-        raise InputError(f"--settle-frames must be at least 1, got {settle_frames}")
 
 
 class _TrackJob(_Tally):
@@ -433,7 +410,7 @@ class _TrackJob(_Tally):
         from candidefit.photo.live import open_source
         from candidefit.photo.tracking import track_video
 
-        with _frame_bar() as bar:
+        with ProgressBar("tracking", "frames", decimals=2) as bar:
             manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=manifest),
@@ -477,11 +454,10 @@ def _track_entry(res) -> dict:
     d["outputs"] = files
     if files.get("json"):
         import json
+        from contextlib import suppress
 
-        try:
+        with suppress(OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
             d["outputs"] = json.loads(Path(files["json"]).read_text(encoding="utf-8"))["outputs"]
-        except (OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
-            pass
     return d
 
 
@@ -551,11 +527,11 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
 
 def _demo_table(fitted: list, title: str) -> None:
     """``demo``'s table of the fitted photos on stdout."""
+    from candidefit.photo.live import ypr_text
+
     rows = []
     for path, res in fitted:
-        r, p = res.faces[0].result, pose_of(res.faces[0].result)
-        ypr = " / ".join("-" if p[k] is None else str(round(p[k])) for k in ("yaw", "pitch", "roll"))  # no -0
-        d = r.diagnostics
-        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr, f"{d.reprojection_rmse_px:.2f}",
-                     str(d.e_flip), f"{res.timing['total']:.2f}"])
+        d = res.faces[0].result.diagnostics
+        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(res.faces[0].result, " / "),
+                     f"{d.reprojection_rmse_px:.2f}", str(d.e_flip), f"{res.timing['total']:.2f}"])
     console().print(table(title, ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))

@@ -7,7 +7,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Literal
 
@@ -31,23 +31,16 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         yield
         return
     try:
-        try:
+        with suppress(OSError):  # a file system without flock: commit unlocked
             fcntl.flock(fd, fcntl.LOCK_EX)
-        except OSError:  # a file system without flock: commit unlocked
-            pass
         yield
     finally:
         os.close(fd)  # releases the lock
 
 
 def _sha256(path: Path) -> tuple[int, str]:
-    h = hashlib.sha256()
-    n = 0
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-            n += len(block)
-    return n, h.hexdigest()
+        return os.fstat(f.fileno()).st_size, hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def listed_files(manifest: str | Path) -> list[str]:
@@ -106,11 +99,6 @@ class FileSet:
         except OSError as exc:
             raise InputError(f"cannot write into output folder: {exc.strerror or exc}", self.folder) from None
         return self._temps[name]
-
-    @property
-    def names(self) -> list[str]:
-        """File names of the set (the manifest excluded), in the order they were added."""
-        return list(self._temps)
 
     def discard(self) -> None:
         """Remove every temporary file not committed."""

@@ -8,8 +8,8 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Generator, Iterator
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable, Generator, Iterator
+from contextlib import ExitStack, contextmanager, suppress
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
@@ -22,9 +22,9 @@ from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_r
 from candidefit.util.paths import opencv_path
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
-           "write_image", "encode_image", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
-           "count_video_frames", "VideoFrames", "draw_overlay", "mesh_edges", "line_thickness", "iter_video_frames",
-           "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
+           "write_image", "encode_image", "as_bgr", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
+           "count_video_frames", "VideoFrames", "capture_rates", "draw_overlay", "mesh_edges", "line_thickness",
+           "iter_video_frames", "VideoOverlayWriter", "DEFAULT_FOURCC", "H264_FOURCCS"]
 
 #: File name endings (lower case) of the still images read from a folder: the formats ``imdecode``
 #: reads in every supported OpenCV (4.8 to 5); :func:`read_image` decodes any named file by content.
@@ -70,14 +70,15 @@ _SHIFT = 4  # fixed-point fraction bits for sub-pixel anti-aliased drawing
 _MAX_COORD = 2**31 / 2**_SHIFT / 4  # keep fixed-point coordinates far from int32 overflow
 
 
-def _cv2():
+def _cv2(needs: str = "image input/output", hint: str = "pip install 'candidefit[image]'"):
+    """OpenCV, or InputError saying what ``needs`` it and the ``hint`` to install it."""
     # FFmpeg's own messages ("moov atom not found", ...) would add lines of noise to our one
     # clear error line per bad video; users can still raise the level through the variable
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
         import cv2  # noqa: PLC0415
     except ImportError as exc:
-        raise InputError(f"image input/output needs OpenCV ({exc}): pip install 'candidefit[image]'") from None
+        raise InputError(f"{needs} needs OpenCV ({exc}): {hint}") from None
     return cv2
 
 
@@ -212,20 +213,28 @@ def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
     return img
 
 
+def as_bgr(image: np.ndarray, what: str = "image") -> np.ndarray:
+    """A uint8 grey, BGR or BGRA image as a contiguous ``HxWx3`` BGR array (InputError naming
+    ``what`` for any other)."""
+    img = _check_image(image, what)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return np.ascontiguousarray(img)
+    cv2 = _cv2()
+    return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR if img.ndim == 3 and img.shape[2] == 4 else cv2.COLOR_GRAY2BGR)
+
+
 def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
     """``image`` encoded in the format of ``suffix`` (``'.png'``, ``'.jpg'``, ...); InputError for an
     unknown suffix (naming ``path``) or a failed encoding.
     """
     cv2 = _cv2()
     image = _check_image(image)
-    if not suffix or not suffix.isascii():
-        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
-    try:
-        ok, buf = cv2.imencode(suffix, image)
-    except cv2.error:
-        ok = False
+    ok = False
+    if suffix and suffix.isascii():
+        with suppress(cv2.error):
+            ok, buf = cv2.imencode(suffix, image)
     if not ok:
-        raise InputError(f"cannot write images of type {suffix!r}; use .png or .jpg", path=path)
+        raise InputError(f"cannot write images of type {suffix or '(no suffix)'!r}; use .png or .jpg", path=path)
     return buf.tobytes()
 
 
@@ -233,9 +242,7 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
     """Write ``image`` (uint8 BGR, BGRA or grey) to ``path`` atomically, the suffix picking the format
     (missing folders are created); returns ``path``; InputError when it cannot.
     """
-    path = Path(path)
-    data = encode_image(image, path.suffix, path)
-    return write_file(path, data)
+    return write_file(path, encode_image(image, Path(path).suffix, path))
 
 
 # --------------------------------------------------------------------------- overlays
@@ -302,9 +309,7 @@ def draw_overlay(
     crosses, each joined to its landmark; ``thickness`` default :func:`line_thickness`.
     """
     cv2 = _cv2()
-    img = _check_image(image)
-    out = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 or img.shape[2] == 1 else img[..., :3].copy()
-    out = np.ascontiguousarray(out)
+    out = as_bgr(image).copy()
     t = line_thickness(out.shape) if thickness is None else int(thickness)
     if t < 1:
         raise InputError(f"overlay thickness must be at least 1, got {thickness}")
@@ -344,18 +349,14 @@ def draw_overlay(
 
 
 class VideoFrames:
-    """The frames of an opened video file: iterate for ``(index, time_s, frame)``; ``fps`` (25 when
-    undeclared) and ``frame_count`` (the container's estimate, or None).
+    """The frames of an opened video file or live source: iterate for ``(index, time_s, frame)``;
+    ``fps`` and ``frame_count`` (the container's estimate; None: unknown, or live).
     """
 
-    def __init__(self, cv2, cap, path: Path, first: np.ndarray, stack: ExitStack, start: int = 0):
-        self.path = path
-        fps = cap.get(cv2.CAP_PROP_FPS)
-        self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
-        declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
-        self.frame_count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
-        self._stack = stack
-        self._gen = _frames(cv2, cap, path, first, stack, start)
+    def __init__(self, frames: Generator[tuple[int, float, np.ndarray], None, None], fps: float,
+                 frame_count: int | None, release: Callable[[], object]):
+        self.fps, self.frame_count = fps, frame_count
+        self._gen, self._release = frames, release
 
     def __iter__(self) -> VideoFrames:
         return self
@@ -366,7 +367,14 @@ class VideoFrames:
     def close(self) -> None:
         """Release the video (also done when the frames run out)."""
         self._gen.close()
-        self._stack.close()  # if iteration never started
+        self._release()  # if iteration never started
+
+
+def capture_rates(cv2, cap, default_fps: float) -> tuple[float, int | None]:
+    """An opened capture's frame rate (``default_fps`` when undeclared) and declared frame count (None)."""
+    fps, declared = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
+    count = int(declared) if declared and math.isfinite(declared) and declared > 0 else None
+    return (float(fps) if fps and math.isfinite(fps) and fps > 0 else default_fps), count
 
 
 def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
@@ -400,7 +408,8 @@ def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
         if not ok or first is None or first.size == 0:
             where = f" at frame {start} or after it" if start else ""
             raise InputError(f"video has no decodable frame{where} (empty or corrupt)", path=path)
-        return VideoFrames(cv2, cap, path, first, stack, start)
+        fps, count = capture_rates(cv2, cap, 25.0)
+        return VideoFrames(_frames(cv2, cap, path, first, stack, start), fps, count, stack.close)
     except BaseException:
         stack.close()
         raise
@@ -573,12 +582,7 @@ class VideoOverlayWriter:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
-        cv2 = _cv2()
-        frame = _check_image(frame, "a video frame")
-        if frame.ndim == 2 or frame.shape[2] == 1:
-            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-        elif frame.shape[2] == 4:
-            frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+        frame = as_bgr(frame, "a video frame")
         size = (frame.shape[1], frame.shape[0])
         tmp = self._open_tmp()
         if self._writer is None:
@@ -588,7 +592,7 @@ class VideoOverlayWriter:
             raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
                              f"the video is {self.frame_size[0]}x{self.frame_size[1]}", path=self.shown_as)
         try:
-            self._writer.write(np.ascontiguousarray(frame))
+            self._writer.write(frame)
         except OSError as exc:  # PyAV's errors of a file that cannot be written are OSErrors
             raise cannot_write(self.shown_as, exc) from None
         self.frames_written += 1
@@ -598,11 +602,15 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _verify(self, tmp: Path) -> None:
+    def _short(self, tmp: Path) -> InputError | None:
+        """The error of a finished file without frames, or that reads back fewer than written."""
+        if self.frames_written == 0:
+            return InputError("no frames were written; no video file made", path=self.shown_as)
         n = count_video_frames(tmp)
         if n != self.frames_written:
-            raise InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
-                             "written (disk full?); no video file made", path=self.shown_as)
+            return InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
+                              "written (disk full?); no video file made", path=self.shown_as)
+        return None
 
     def _release(self) -> InputError | None:
         """Finish the file; the error of one that could not be written (None: finished)."""
@@ -622,17 +630,7 @@ class VideoOverlayWriter:
         if opened is None:
             return False
         stack, tmp = opened
-        err = None
-        if exc_type is None:
-            if released is not None:
-                err = released
-            elif self.frames_written == 0:
-                err = InputError("no frames were written; no video file made", path=self.shown_as)
-            else:
-                try:
-                    self._verify(tmp)
-                except InputError as e:
-                    err = e
+        err = None if exc_type is not None else released or self._short(tmp)
         if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err

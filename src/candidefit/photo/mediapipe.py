@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 
@@ -53,8 +52,6 @@ class MediaPipeDetector:
     ``crop_fallback``: mesh a crop around every face the full-range detector finds and the mesh
     missed. :meth:`close` it (or use it as a context manager) when done.
     """
-
-    name = "mediapipe"
 
     def __init__(self, tracking: bool = False, max_faces: int = 4, refine_landmarks: bool = True,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
@@ -157,8 +154,6 @@ class MediaPipeDetector:
         """
         t0 = time.perf_counter()
         rgb = _to_rgb(image)
-        if rgb.ndim == 2:
-            rgb = np.ascontiguousarray(self._cv2.cvtColor(rgb, self._cv2.COLOR_GRAY2RGB))
         h, w = rgb.shape[:2]
         meshes = [self._points(m, w, h) for m in (self._run(self._mesh, rgb).multi_face_landmarks or [])]
         t1 = time.perf_counter()
@@ -183,8 +178,3 @@ class MediaPipeDetector:
         total = time.perf_counter() - t0
         self.last_timing = {"detection": detection_time, "landmarks": total - detection_time}
         return dets
-
-    def describe(self) -> dict[str, Any]:
-        """The detector's settings (for a JSON report)."""
-        return {"detector": self.name, "scheme": self.scheme, "tracking": self.tracking,
-                "max_faces": self.max_faces}

@@ -51,9 +51,8 @@ class TrackOptions:
     """How :func:`track_video` tracks and what it writes.
 
     ``settle_frames``: frames with a face whose median shape is then fixed (``share_shape``);
-    ``warm_start``: once the shape is fixed, start each fit from the last cold fit (the frames until
-    then and the first with the fixed shape are fitted cold, docs/tracking.md); ``smooth``: α in (0,
-    1] of the :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face
+    ``warm_start``: once the shape is fixed, start each fit from the last cold fit; ``smooth``: α in
+    (0, 1] of the :class:`ExponentialSmoother` of the actions; ``detect_every``: frames from one face
     detection to the next while tracked; ``min_score``: as for :func:`fit_image`; ``columns``:
     ``'long'`` or ``'short'`` names in the table files; ``openface`` / ``gltf``: also write
     ``NAME_track.openface.csv`` / ``NAME_track.glb``; ``name``: the output name (default the video's
@@ -83,15 +82,16 @@ class TrackOptions:
     identity: Any = None
 
     def checked(self) -> TrackOptions:
-        """These options; InputError naming a bad ``settle_frames``, ``max_frames`` or ``columns``."""
+        """These options; InputError naming a bad ``columns``, ``smooth``, ``settle_frames`` or ``max_frames``."""
+        if self.columns not in TABLE_NAMINGS:
+            raise InputError(f"columns must be {' or '.join(TABLE_NAMINGS)}, got {self.columns!r}", param="columns")
+        if self.smooth is not None:
+            ExponentialSmoother(self.smooth)  # its check, naming smooth
         if self.settle_frames < 1:
             raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(f"max_frames must be at least 1 (None: every frame), got {self.max_frames}",
                              param="max_frames")
-        if self.columns not in TABLE_NAMINGS:
-            raise InputError(f"columns must be one of {', '.join(TABLE_NAMINGS)}, got {self.columns!r}",
-                             param="columns")
         return self
 
 
@@ -192,11 +192,9 @@ def track_video(
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
-    and ``NAME_track.json`` as one set (docs/tracking.md).
+    and ``NAME_track.json`` as one set (warm starts and re-detection: docs/tracking.md).
 
-    Each frame is fitted from the previous frame's result when the :class:`WarmStartGuard` accepts
-    it (else cold), and detected when the :class:`RedetectionPolicy` says so (else its landmarks are
-    placed in the previous face's box). ``model``, ``options``, ``fit_kwargs`` as for
+    ``model``, ``options``, ``fit_kwargs`` as for
     :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
     (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
     ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
@@ -207,6 +205,7 @@ def track_video(
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
     """
+    from candidefit.photo.detect import BoxLandmarker
     from candidefit.photo.imaging import iter_video_frames
 
     model = model if model is not None else load_model()
@@ -215,8 +214,9 @@ def track_video(
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
                          param="progress")
-    exports = _TrackExports(model, track.columns, bool(track.openface), bool(track.gltf))
-    policy = _redetection_policy(detector, track.detect_every)
+    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
+    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
+        policy = RedetectionPolicy(1)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
@@ -227,7 +227,7 @@ def track_video(
         loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model))
         out = None
         try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
-            out = _TrackWriter(video, out_dir, stem, fps, track.write_video, exports, track.manifest)
+            out = _TrackWriter(video, out_dir, stem, fps, model, track)
             expected = total if max_frames is None else min(total or max_frames, max_frames)
             interrupted = _run_frames(loop, out, frames, max_frames, expected, progress, on_frame)
         except BaseException:
@@ -250,16 +250,6 @@ def _check_identity(identity, model: CandideModel):
         raise InputError(f"identity must be 'joint', 'auto' or {model.n_shape_units} finite shape parameters, "
                          f"got {identity!r}", param="identity")
     return shape
-
-
-def _redetection_policy(detector, detect_every: int) -> RedetectionPolicy:
-    """Detect every ``detect_every`` frames; every frame with a detector that can only scan."""
-    from candidefit.photo.detect import BoxLandmarker
-
-    policy = RedetectionPolicy(detect_every)
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
-    return policy
 
 
 def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | None, expected: int | None,
@@ -331,19 +321,18 @@ class _FrameLoop:
         self.previous = face.result if face is not None else None
         if reason is not None:
             self.rejected.append((index, reason))
-        if face is not None:
-            self.guard.record(face)
-        else:
-            self.guard.reset()
         animation = None
         if face is not None:
+            self.guard.record(face)
             if self.fixed_shape is None:
                 self.shapes.append(face.result.parameters.s.copy())
                 if self.identity is not None:
                     self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
-        elif self.smoother is not None:
-            self.smoother.reset()
+        else:
+            self.guard.reset()
+            if self.smoother is not None:
+                self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
@@ -435,60 +424,22 @@ _TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet|openface\.csv|glb)|_overlay\.
 _PARTIAL_FILES = r"_track\.partial\.(csv|parquet|openface\.csv|glb)"
 
 
-@dataclass(frozen=True)
-class _TrackExports:
-    """What a track writes beside its table (:func:`track_video`'s ``columns``, ``openface``,
-    ``gltf``) and the model the rows are of."""
-
-    model: CandideModel
-    columns: str = "long"
-    openface: bool = False
-    gltf: bool = False
-
-    def write(self, target: FileSet, base: str, rows: list, shape: np.ndarray | None, files: dict,
-              warnings_out: list, openface: tuple[list, list] = ([], [])) -> None:
-        """Write the table files (CSV, Parquet when pyarrow imports) and the extra files of
-        ``base`` into ``target``, recording their paths in ``files``; ``openface``: the OpenFace
-        CSV's rows and columns."""
-        out_dir = target.folder
-        table_rows, columns = (short_table(self.model, rows) if self.columns == "short"
-                               else (rows, table_columns(self.model)))
-        names = [f"{base}.csv"] + ([f"{base}.parquet"] if have_pyarrow() else [])
-        temps = [target.temp(n) for n in names]
-        write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
-        files["table"] = [str(out_dir / n) for n in names]
-        if self.openface:
-            text = openface_csv(*openface)
-            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
-        if self.gltf:
-            files["gltf"] = None
-            if not any(r["face_found"] for r in rows):
-                warnings_out.append("no frame has a face: no glTF written")
-                return
-            try:
-                data = track_glb_bytes(self.model, rows, shape)
-            except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
-                warnings_out.append(f"no glTF written: {exc.message}")
-                return
-            files["gltf"] = _write_file(target, f"{base}.glb", data)
-
-
 class _TrackWriter:
     """The output set of a tracked video: the overlay video written frame by frame (if
-    ``write_video``) into the set ``NAME_track.json``, committed with the table and the exports
-    (:meth:`commit`)."""
+    ``track.write_video``) into the set ``NAME_track.json``, committed with the table and the
+    files ``track`` asks for (:meth:`commit`)."""
 
-    def __init__(self, video: Path, out_dir: Path, stem: str, fps, write_video: bool, exports: _TrackExports,
-                 manifest: dict[str, Any] | None) -> None:
+    def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
         from candidefit.photo.imaging import VideoOverlayWriter
 
-        self.video, self.stem, self.exports, self.manifest = video, stem, exports, manifest
-        self.columns = table_columns(exports.model)
+        self.video, self.stem, self.model, self.track = video, stem, model, track
+        self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                             previous=[f"{stem}_track.partial.json"])
         try:
             self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
-                                              shown_as=out_dir / f"{stem}_overlay.mp4") if write_video else None)
+                                              shown_as=out_dir / f"{stem}_overlay.mp4") if track.write_video
+                           else None)
         except BaseException:  # a signal or an error after the temporary file was made
             self.fset.discard()
             raise
@@ -501,7 +452,7 @@ class _TrackWriter:
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
         """Append a frame with the face's wireframe to the overlay video."""
         if self.writer is not None:
-            self.writer.write(_frame_overlay(frame, face, self.exports.model, animation))
+            self.writer.write(_frame_overlay(frame, face, self.model, animation))
 
     def abort(self, exc: BaseException) -> None:
         """Close the overlay video after ``exc`` (it is not kept)."""
@@ -529,11 +480,12 @@ class _TrackWriter:
         out_dir = fset.folder
         partial = interrupted is not None
         files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
+        warned = _track_warnings(wlist, rejected, rows)
         if partial:
             fset.discard()  # the overlay video of the frames done is not kept
             if not rows:
-                return TrackResult(rows, self.columns, shape, files, _track_warnings(wlist, rejected, rows), rejected,
-                                   complete=False, interrupted=interrupted, **extra)
+                return TrackResult(rows, self.columns, shape, files, warned, rejected, complete=False,
+                                   interrupted=interrupted, **extra)
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
             base = f"{stem}_track.partial"
         else:
@@ -542,21 +494,41 @@ class _TrackWriter:
                 files["video"] = str(out_dir / f"{stem}_overlay.mp4")
             target, base = fset, f"{stem}_track"
         with target:
-            export_warnings: list[str] = []
-            self.exports.write(target, base, rows, shape, files, export_warnings,
-                               (loop.openface, loop.openface_columns))
+            self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            result = TrackResult(rows, self.columns, shape, files,
-                                 _track_warnings(wlist, rejected, rows) + export_warnings,
-                                 rejected, complete=not partial, interrupted=interrupted, **extra)
+            result = TrackResult(rows, self.columns, shape, files, warned, rejected, complete=not partial,
+                                 interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
-            doc = {"video": stored_path(self.video), **(self.manifest or {}), **result.summary()}
+            doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
             doc.pop("files")
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
 
+    def _write_files(self, target: FileSet, base: str, loop: _FrameLoop, files: dict, warnings_out: list) -> None:
+        """Write ``loop``'s table files (CSV, Parquet when pyarrow imports) and the OpenFace CSV and
+        glTF asked for of ``base`` into ``target``, recording their paths in ``files``."""
+        out_dir, model, rows = target.folder, self.model, loop.rows
+        table_rows, columns = short_table(model, rows) if self.track.columns == "short" else (rows, self.columns)
+        names = [f"{base}.csv"] + ([f"{base}.parquet"] if have_pyarrow() else [])
+        temps = [target.temp(n) for n in names]
+        write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
+        files["table"] = [str(out_dir / n) for n in names]
+        if self.track.openface:
+            text = openface_csv(loop.openface, loop.openface_columns)
+            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
+        if self.track.gltf:
+            files["gltf"] = None
+            if not any(r["face_found"] for r in rows):
+                warnings_out.append("no frame has a face: no glTF written")
+                return
+            try:
+                data = track_glb_bytes(model, rows, loop.fixed_shape)
+            except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
+                warnings_out.append(f"no glTF written: {exc.message}")
+                return
+            files["gltf"] = _write_file(target, f"{base}.glb", data)
 
 def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
     """A video frame with the face's wireframe (with the smoothed actions, if given)."""
