@@ -15,7 +15,7 @@ from candidefit.errors import InputError
 from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD
-from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitPose, FitResult
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitPose, FitResult, check_same_model
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.rotations import R_FRONTAL
 from candidefit.util.jsonable import to_jsonable
@@ -305,13 +305,35 @@ def test_the_json_names_the_model_and_from_dict_checks_it(model, fits):
     (one InputError naming the key) and accepts an old result without the key."""
     d = fits["projective"].to_dict()
     assert d["model_fingerprint"] == model.fingerprint and len(d["model_fingerprint"]) == 64
-    with pytest.raises(InputError, match=r"^the result's model_fingerprint 000000000000\.\.\. is not the model's "
-                                         rf"\({model.fingerprint[:12]}\.\.\.\)") as exc:
+    with pytest.raises(InputError, match=r"^the result of another model \(fingerprint 000000000000, the model's "
+                                         rf"is {model.fingerprint[:12]}\)$") as exc:
         FitResult.from_dict({**d, "model_fingerprint": "0" * 64}, model)
     assert exc.value.param == "model"
     old = {k: v for k, v in d.items() if k != "model_fingerprint"}  # written before the key existed
     back = FitResult.from_dict(old, model)
     assert back.to_dict() == d  # the model given is then taken to be the result's
+
+
+def test_check_same_model_of_a_result_and_of_its_json(model, fits):
+    """One check of "a result of another model" for a FitResult and for its JSON form: the
+    fingerprint, then the units (their names and order), ``what`` starting the message."""
+    r = fits["projective"]
+    d = r.to_dict()
+    check_same_model(r, model)
+    check_same_model(d, model)
+    check_same_model({}, model)  # nothing to tell: an old result without the keys
+    with pytest.raises(InputError, match=r"^x\.json: --identity: a result of another model \(fingerprint ffff") as exc:
+        check_same_model({**d, "model_fingerprint": "f" * 64}, model, "--identity: a result", "x.json")
+    assert exc.value.path == "x.json" and exc.value.param == "model"
+    swapped = dict(reversed(list(d["animation"].items())))
+    with pytest.raises(InputError, match=r"^a result of another model: it has other animation units \(65 animation"):
+        check_same_model({**d, "animation": swapped}, model)
+    other = dataclasses.replace(r, parameters=dataclasses.replace(r.parameters, model_fingerprint=None,
+                                                                   shape_names=r.parameters.shape_names[:-1]))
+    with pytest.raises(InputError, match="it lacks the shape unit 'Chin width'"):
+        check_same_model(other, model)
+    with pytest.raises(InputError, match="^not a candidefit result: 'shape' is not an object of unit values$"):
+        check_same_model({"shape": [1.0]}, model)
 
 
 def test_from_dict_keeps_a_missing_pose_and_its_warning(model, fits):
@@ -334,7 +356,9 @@ def test_from_dict_bad_input(model, fits):
     d = fits["projective"].to_dict()
     with pytest.raises(InputError, match="lacks the key 'mse_px2'"):
         FitResult.from_dict({k: v for k, v in d.items() if k != "mse_px2"}, model)
-    with pytest.raises(InputError, match="shape units are not the model's"):
+    own = model.fingerprint[:12]
+    with pytest.raises(InputError, match="^the result of another model: it lacks the shape unit 'Head height' "
+                                         rf"\(1 shape units, the model \(fingerprint {own}\) has 14\)$"):
         FitResult.from_dict({**d, "shape": {"x": 1.0}}, model)
     with pytest.raises(InputError, match="face 1 asked for, but the result has 1 face"):
         FitResult.from_dict({"faces": [d]}, model, face=1)

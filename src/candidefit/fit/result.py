@@ -32,7 +32,7 @@ from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitPose", "FitWarning", "MESH_FRAMES",
-           "to_jsonable"]
+           "check_same_model", "to_jsonable"]
 
 #: The frames of the mesh files: y up (default; OpenGL's and glTF's axes), OpenCV's camera.
 MESH_FRAMES = ("y-up", "camera")
@@ -390,11 +390,39 @@ def _warnings(strings: list) -> tuple[FitWarning, ...]:
     return tuple(out)
 
 
-def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
-    fp = d.get("model_fingerprint")
+def check_same_model(result: FitResult | Mapping, model: CandideModel, what: str = "a result",
+                     path: str | Path | None = None) -> None:
+    """InputError (``param='model'``, naming ``path``) unless ``result`` (a FitResult, or a face of
+    its JSON form) is a fit of ``model``: its ``model_fingerprint`` (if known) is the model's and its
+    shape and animation units are the model's, in order; ``what`` starts the message.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> check_same_model({"model_fingerprint": "0" * 64}, load_model())
+    Traceback (most recent call last):
+    ...
+    candidefit.errors.InputError: a result of another model (fingerprint 000000000000, the model's is ...)
+    """
+    if isinstance(result, FitResult):
+        p = result.parameters
+        result = {"model_fingerprint": p.model_fingerprint, "shape": dict.fromkeys(p.shape_names),
+                  "animation": dict.fromkeys(p.animation_names)}
+    fp, own = result.get("model_fingerprint"), model.fingerprint[:12]
     if fp is not None and fp != model.fingerprint:
-        raise InputError(f"the result's model_fingerprint {str(fp)[:12]}... is not the model's "
-                         f"({model.fingerprint[:12]}...): pass the model it was fitted with", param="model")
+        raise InputError(f"{what} of another model (fingerprint {str(fp)[:12]}, the model's is {own})", path,
+                         param="model")
+    for key, names in (("shape", model.shape_unit_names), ("animation", model.animation_unit_names)):
+        units = result.get(key, {})
+        if not isinstance(units, Mapping):
+            raise InputError(f"not a candidefit result: {key!r} is not an object of unit values", path, param="d")
+        if key in result and tuple(units) != tuple(names):
+            missing = [n for n in names if n not in units]
+            it = f"lacks the {key} unit {missing[0]!r}" if missing else f"has other {key} units"
+            raise InputError(f"{what} of another model: it {it} ({len(units)} {key} units, the model "
+                             f"(fingerprint {own}) has {len(names)})", path, param="model")
+
+
+def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
+    check_same_model(d, model, "the result")
     idx_s, idx_a = model.shape_unit_index, model.animation_unit_index
     est, sub, se = d["estimable"], d["subsets"], d.get("standard_errors")
     if se is not None:
