@@ -118,7 +118,7 @@ def test_turn_hinge_is_zero_below_its_angle_and_quadratic_past_it():
 
 def test_area_normals_weights_average_one(model):
     term = make_prior("area-normals", model.vertices, model.triangles)
-    assert np.mean(term.w ** 2) == pytest.approx(1.0)
+    assert np.mean(term.weights[0] ** 2) == pytest.approx(1.0)
     assert term.value(*TopologyPrior.from_basis(model.vertices, model.triangles,
                                                 np.hstack([model.S, model.A])).edges(np.zeros(79))) \
         == pytest.approx(0.0, abs=1e-24)

@@ -166,8 +166,17 @@ class PriorTerm:
         self.weights: tuple[np.ndarray, float, float] = (np.ones(len(self.n_bar)), 0.0, 0.0)
 
     def residuals(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray | None = None) -> np.ndarray:
-        """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``."""
-        raise NotImplementedError
+        """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``: the
+        normal terms (3 a triangle, unless every ``w_k`` is 0), then the hinge terms (unless ``w_h`` is 0)."""
+        w, w_h, cos0 = self.weights
+        nb = self.n_bar
+        if tri is not None:
+            e1, e2, nb, w = e1[tri], e2[tri], nb[tri], w[tri]
+        n = unit_normals_from_edges(e1, e2)[0]
+        parts = [((n - nb) * w[:, None]).ravel()] if np.any(self.weights[0]) else []
+        if w_h:
+            parts.append(w_h * np.maximum(cos0 - np.einsum("ij,ij->i", n, nb), 0.0))
+        return np.concatenate(parts)
 
     def value(self, e1: np.ndarray, e2: np.ndarray) -> float:
         """``g = ‖r‖²`` over all triangles (the compiled :func:`candidefit.fit.kernels.prior_value`)."""
@@ -181,21 +190,12 @@ class PriorTerm:
         return fold_measures(np.ascontiguousarray(e1, dtype=float), np.ascontiguousarray(e2, dtype=float),
                              self.n_bar)[3]
 
-    def _select(self, e1, e2, tri):
-        if tri is None:
-            return e1, e2, self.n_bar, self.area_bar
-        return e1[tri], e2[tri], self.n_bar[tri], self.area_bar[tri]
-
 
 class NormalsPrior(PriorTerm):
     """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``, residuals ``r_k = n̂_k − n̄_k``
     (3 per triangle), Jacobian ``∂n̂_k/∂p``; :attr:`weights` ``(1, 0, 0)``."""
 
     name = "normals"
-
-    def residuals(self, e1, e2, tri=None):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        return (unit_normals_from_edges(e1, e2)[0] - nb).ravel()
 
 
 class AreaNormalsPrior(PriorTerm):
@@ -207,13 +207,7 @@ class AreaNormalsPrior(PriorTerm):
 
     def __init__(self, n_bar, area_bar):
         super().__init__(n_bar, area_bar)
-        self.w = np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300))
-        self.weights = (self.w, 0.0, 0.0)
-
-    def residuals(self, e1, e2, tri=None):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        w = self.w if tri is None else self.w[tri]
-        return ((unit_normals_from_edges(e1, e2)[0] - nb) * w[:, None]).ravel()
+        self.weights = (np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300)), 0.0, 0.0)
 
 
 class TurnHingePrior(PriorTerm):
@@ -230,11 +224,6 @@ class TurnHingePrior(PriorTerm):
         self.cos0 = math.cos(math.radians(self.angle_deg))
         self.weights = (np.zeros(len(self.n_bar)), 1.0, self.cos0)
 
-    def residuals(self, e1, e2, tri=None):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        n = unit_normals_from_edges(e1, e2)[0]
-        return np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
-
 
 class NormalsHingePrior(PriorTerm):
     """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``
@@ -249,14 +238,7 @@ class NormalsHingePrior(PriorTerm):
         self.angle_deg = float(angle_deg)
         self.cos0 = math.cos(math.radians(self.angle_deg))
         self.hinge_weight = float(hinge_weight)
-        self._sb = math.sqrt(self.hinge_weight)
-        self.weights = (np.ones(len(self.n_bar)), self._sb, self.cos0)
-
-    def residuals(self, e1, e2, tri=None):
-        e1, e2, nb, _ = self._select(e1, e2, tri)
-        n = unit_normals_from_edges(e1, e2)[0]
-        hinge = np.maximum(self.cos0 - np.einsum("ij,ij->i", n, nb), 0.0)
-        return np.concatenate([(n - nb).ravel(), self._sb * hinge])
+        self.weights = (np.ones(len(self.n_bar)), math.sqrt(self.hinge_weight), self.cos0)
 
 
 #: The prior terms by name (``FitOptions.prior``).
