@@ -379,9 +379,14 @@ def muct68() -> LandmarkScheme:
     nostrils, the lips' side points; :attr:`LandmarkScheme.edge_t`).
     """
     p, v = np.array(_MUCT68_PAIRS, dtype=np.int64).T
-    v2 = np.array([_MUCT68_EDGES.get(int(q), (int(w), 0.0))[0] for q, w in zip(p, v, strict=True)], dtype=np.int64)
-    t = np.array([_MUCT68_EDGES.get(int(q), (0, 0.0))[1] for q in p])
-    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES, v2, t)
+    return LandmarkScheme("muct68", 68, p, v, np.isin(p, _MUCT_OUTLINE), MUCT68_NAMES,
+                          *_edge_pairs(p, v, _MUCT68_EDGES))
+
+
+def _edge_pairs(p: np.ndarray, v: np.ndarray, edges: dict[int, tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """``(edge_vertices, edge_t)`` of the pairs ``(p, v)``: ``edges[point]``, else the pair's own vertex and 0."""
+    v2, t = zip(*(edges.get(int(q), (int(w), 0.0)) for q, w in zip(p, v, strict=True)), strict=True)
+    return np.array(v2, dtype=np.int64), np.array(t, dtype=float)
 
 
 # The MediaPipe Face Mesh <-> CANDIDE-3 table: (Face Mesh landmark, vertex), built by
@@ -423,10 +428,8 @@ def _mediapipe(n_points: int) -> LandmarkScheme:
     p, v = np.array(_MEDIAPIPE_PAIRS, dtype=np.int64).T
     keep = p < n_points
     p, v = p[keep], v[keep]
-    v2 = np.array([_MEDIAPIPE_EDGES.get(int(q), (int(w), 0.0))[0] for q, w in zip(p, v, strict=True)], dtype=np.int64)
-    t = np.array([_MEDIAPIPE_EDGES.get(int(q), (0, 0.0))[1] for q in p])
     return LandmarkScheme(f"mediapipe{n_points}", n_points, p, v, np.isin(p, _MEDIAPIPE_CONTOUR),
-                          _mediapipe_names(n_points), v2, t)
+                          _mediapipe_names(n_points), *_edge_pairs(p, v, _MEDIAPIPE_EDGES))
 
 
 def mediapipe478() -> LandmarkScheme:
@@ -464,6 +467,14 @@ def all_vertices(model) -> LandmarkScheme:
 
 
 SCHEME_NAMES = ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478", "all")
+_BUILT_IN = {"ibug68": ibug68, "ibug49": ibug49, "muct68": muct68, "mediapipe468": mediapipe468,
+             "mediapipe478": mediapipe478}
+#: The names of the schemes (lower case), with their other spellings.
+_ALIASES = {**{n: n for n in SCHEME_NAMES}, **dict.fromkeys(("ibug", "68", "ibug-68", "ibug_68", "300w"), "ibug68"),
+            **dict.fromkeys(("49", "ibug-49", "ibug_49"), "ibug49"),
+            **dict.fromkeys(("muct", "muct-68", "muct_68"), "muct68"),
+            "mediapipe": "mediapipe478", "all_vertices": "all", "vertices": "all"}
+
 
 def get_scheme(name_or_path, model=None) -> LandmarkScheme:
     """A landmark scheme by name (case-insensitive: ``ibug68``, ``ibug49``, ``muct68``,
@@ -513,18 +524,10 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     if not isinstance(name_or_path, (str, os.PathLike)):
         raise InputError(f"scheme must be a scheme name, a CSV path or a LandmarkScheme, got {name_or_path!r}",
                          param="scheme")
-    key = str(name_or_path).strip().lower()
-    if key in ("ibug68", "ibug", "68", "ibug-68", "ibug_68", "300w"):
-        return ibug68()
-    if key in ("ibug49", "49", "ibug-49", "ibug_49"):
-        return ibug49()
-    if key in ("muct68", "muct", "muct-68", "muct_68"):
-        return muct68()
-    if key in ("mediapipe478", "mediapipe"):
-        return mediapipe478()
-    if key == "mediapipe468":
-        return mediapipe468()
-    if key in ("all", "all_vertices", "vertices"):
+    key = _ALIASES.get(str(name_or_path).strip().lower())
+    if key in _BUILT_IN:
+        return _BUILT_IN[key]()
+    if key == "all":
         if model is None:
             from candidefit.model.lookup import load_model
 
@@ -545,11 +548,3 @@ def _scheme_by_name(name_or_path, model) -> LandmarkScheme:
     raise InputError(f"scheme must be one of {', '.join(SCHEME_NAMES)} or a CSV file with header "
                      f"'point,vertex[,contour]', got {str(name_or_path)!r}", param="scheme")
 
-
-def __getattr__(name: str):
-    """The CSV reader and writer, kept importable from here (they live in :mod:`candidefit.fit.scheme_csv`)."""
-    if name in ("read_scheme_csv", "scheme_csv_text", "write_scheme_csv"):
-        from candidefit.fit import scheme_csv
-
-        return getattr(scheme_csv, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
