@@ -713,11 +713,8 @@ class _Prepared:
         ``v̄ + S·s`` (Eq. 1 with ``a = 0``), at each feature point, NaN on the contour points. The
         action units and the jaw outline (which slides with the pose) are left out: they absorb
         pose (docs/estimator.md, "Head pose")."""
-        st = self.setup
-        v = self.model.deform(s)
-        t = st.edge_t[:, None]
-        X = (1.0 - t) * v[st.vertex_indices] + t * v[st.edge_vertices]
-        X[st.contour] = np.nan
+        X = self.setup.scheme.pair_points(self.model.deform(s))
+        X[self.setup.contour] = np.nan
         return X
 
 

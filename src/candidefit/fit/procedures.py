@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from candidefit import geometry as cams
-from candidefit.fit import camera_step
+from candidefit.fit.camera_step import initial_camera
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import LAMBDA_RELAX_DEFAULT, CameraKind, FitOptions, Procedure
@@ -28,7 +28,6 @@ __all__ = [
     "PROCEDURES",
     "UNFOLD_PATIENCE",
     "LAMBDA_RELAX_FACTOR",
-    "initial_camera",
 ]
 
 #: Outer iterations a fit with the prior may go on past the tolerance while triangles are
@@ -79,12 +78,6 @@ class FitState:
     lambda_used: float
 
 
-def initial_camera(kind: CameraKind, X: np.ndarray, f: np.ndarray, options: FitOptions, image_size):
-    """The start camera of kind ``kind`` for model points X (n, 3) and image points f (n, 2)
-    (:func:`candidefit.fit.camera_step.initial_camera`)."""
-    return camera_step.initial_camera(kind, X, f, options.focal_length, options.principal_point, image_size)
-
-
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     """The solver at the start: correspondences at the scheme's vertices (the dynamic contour
     matched to the start camera), the start camera; with ``rematch`` the solver re-matches the
@@ -94,7 +87,8 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     p = pb.p0.copy()
     camera = pb.camera0
     if camera is None:
-        camera = initial_camera(pb.kind, corr.points_and_basis(setup, p)[0], f, pb.options, pb.image_size)
+        camera = initial_camera(pb.kind, corr.points_and_basis(setup, p)[0], f, pb.options.focal_length,
+                                pb.options.principal_point, pb.image_size)
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
@@ -209,9 +203,8 @@ def linear(pb: Problem) -> FitState:
     vi = setup.vertex_indices
     ks = setup.n_shape
     corr = _Corr(vi.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
-    t = setup.edge_t[:, None]
-    V = (1.0 - t) * setup.model.vertices[vi] + t * setup.model.vertices[setup.edge_vertices]  # (n, 3)
-    B = (1.0 - t[:, :, None]) * setup.basis[vi] + t[:, :, None] * setup.basis[setup.edge_vertices]  # (n, 3, K)
+    V = setup.scheme.pair_points(setup.model.vertices)  # (n, 3)
+    B = setup.scheme.pair_rows(setup.model.basis).reshape(len(vi), 3, -1)  # (n, 3, K)
     # normalise the image points to the model's frame: y up, centred, same RMS spread
     g = np.array([1.0, -1.0])
     fc = f.mean(axis=0)

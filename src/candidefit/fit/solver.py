@@ -153,10 +153,6 @@ class _Solver:
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
         return float(np.vdot(d, d))
 
-    def prior_value(self, e1=None, e2=None) -> float:
-        """The prior ``g`` (the chosen :class:`~candidefit.fit.prior.PriorTerm`) over all triangles."""
-        return self.term.value(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
-
     def cost(self) -> float:
         """Eq. 10 at the current state (with the shape ridge, if any)."""
         c = self.landmark_cost() + self.r_value

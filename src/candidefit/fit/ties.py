@@ -51,11 +51,8 @@ class UnitTies:
 
 def _columns(model: CandideModel, scheme: LandmarkScheme) -> np.ndarray:
     """``A`` at the scheme's feature points off the contour: x and y, (2·P, K)."""
-    A = model.A.reshape(model.n_vertices, 3, -1)
-    keep = ~scheme.contour
-    t = scheme.edge_t[keep, None, None]
-    B = (1.0 - t) * A[scheme.vertex_indices[keep]] + t * A[scheme.edge_vertices[keep]]
-    return B[:, :2, :].reshape(-1, A.shape[-1])
+    K = model.n_animation_units
+    return scheme.without_contour().pair_rows(model.A).reshape(-1, 3, K)[:, :2, :].reshape(-1, K)
 
 
 def _partner(j: int, names: tuple[str, ...]) -> int | None:

@@ -116,21 +116,19 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     return dlt_denormalised(p, U, T, X)
 
 
-def _nearest_rotation_rows(A: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Nearest ``s [r1; r2]`` (orthonormal rows) to a 2x3 matrix ``A`` in the Frobenius norm, and
-    ``A``'s anisotropy ``σ₁/σ₂`` (its singular values' ratio; 1 for a scaled rotation)."""
-    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotations (..., 3, 3) whose first two rows are the orthonormal rows nearest to 2 × 3
+    matrices ``M`` (..., 2, 3) (``U Vᵀ`` of their SVDs, the third row the cross product), and
+    ``M``'s singular values (..., 2); one stacked SVD."""
+    U, sv, Vt = np.linalg.svd(M, full_matrices=False)
     R2 = U @ Vt
-    R = np.vstack([R2, np.cross(R2[0], R2[1])])
-    return R, float(sv.mean()), float(sv[0] / sv[1]) if sv[1] > 0 else math.inf
+    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
 def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
-                            ) -> tuple[np.ndarray, float, np.ndarray, float]:
-    """``(R, scale, t, anisotropy)`` of the closed-form weak-perspective camera of
-    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted); the anisotropy
-    ``σ₁/σ₂`` of the affine camera it rounds to a scaled rotation (1: the points are a rotated,
-    scaled copy; 1.2: one image direction needs 20% more scale than the other)."""
+                            ) -> tuple[np.ndarray, float, np.ndarray]:
+    """``(R, scale, t)`` of the closed-form weak-perspective camera of
+    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted)."""
     if w is None:
         Xm, xm = X.mean(axis=0), x.mean(axis=0)
         At, *_ = np.linalg.lstsq(X - Xm, x - xm, rcond=None)
@@ -139,8 +137,9 @@ def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
         xm = np.average(x, axis=0, weights=w)
         sw = np.sqrt(w)[:, None]
         At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
-    R, s, aniso = _nearest_rotation_rows(At.T)
-    return R, s, xm - s * R[:2] @ Xm, aniso
+    R, sv = _rotations_of_rows(At.T)
+    s = float(sv.mean())
+    return R, s, xm - s * R[:2] @ Xm
 
 
 def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
@@ -164,7 +163,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     X, x, w = _correspondences(X, x, weights, 4, what)
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
-    R, s, t, _ = weak_perspective_affine(X, x, w)
+    R, s, t = weak_perspective_affine(X, x, w)
     cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
     if refine:
         cam = refine_camera(cam, X, x, CONVERGED, weights=w).normalized()
@@ -345,7 +344,7 @@ def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | Non
         if dlt_error is not None:  # else the DLT checked the points' spread already
             _check_spread(X, w, "weak-perspective estimate", 3)
             _check_spread(x, w, "weak-perspective estimate", 2)
-        R_weak, s_weak, t_weak, _ = weak_perspective_affine(X, x, w)
+        R_weak, s_weak, t_weak = weak_perspective_affine(X, x, w)
         t_xy = (t_weak - c) / s_weak
         starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
     return starts, dlt_error

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread
+from candidefit.geometry.estimation import _check_spread, _rotations_of_rows
 from candidefit.geometry.rotations import euler_from_rotation, skew
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
@@ -105,15 +105,6 @@ def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray
     Xm, xm = X.mean(axis=0), x.mean(axis=0)
     Xc = X - Xm
     return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
-
-
-def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The rotations (..., 3, 3) whose first two rows are the orthonormal rows nearest to 2 × 3
-    matrices ``M`` (..., 2, 3) (``U Vᵀ`` of their SVDs, the third row the cross product), and
-    ``M``'s singular values (..., 2); one stacked SVD."""
-    U, sv, Vt = np.linalg.svd(M, full_matrices=False)
-    R2 = U @ Vt
-    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
