@@ -200,10 +200,8 @@ SETUP_CACHE_SIZE = 8
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                           fix_shape: bool, tied: bool = True) -> _Prepared:
     """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
-    (:class:`_Prepared`), cached for the :data:`SETUP_CACHE_SIZE` most recently used arguments
-    (keyed by content: model and scheme by ``fingerprint``, the frozen options by their fields;
-    all of it immutable, so a shared one fits as a fresh one); ``tied``: the units the scheme
-    cannot tell apart are held at 0, their motion fitted by their named unit (:mod:`candidefit.fit.ties`).
+    (:class:`_Prepared`), cached by content for the :data:`SETUP_CACHE_SIZE` most recently used
+    arguments; ``tied``: the units the scheme cannot tell apart held at 0 (:mod:`candidefit.fit.ties`).
     """
     excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
     return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
@@ -211,8 +209,8 @@ def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: 
 
 @functools.lru_cache(maxsize=1)
 def _thread_controller(n_modules: int):
-    """threadpoolctl's controller of this process's BLAS libraries (~20 ms to make), made again only
-    when ``n_modules`` (``len(sys.modules)``: a new BLAS comes with a new module) changed."""
+    """threadpoolctl's controller of this process's BLAS libraries, made again when ``n_modules``
+    (``len(sys.modules)``) changed."""
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()
@@ -268,9 +266,7 @@ class Fitter:
         return state
 
     def _one_blas_thread(self):
-        """A context holding BLAS to one thread during a fit (the matrices are small; threads only
-        add overhead), setting back what it changed.
-        """
+        """A context holding BLAS to one thread during a fit, setting back what it changed."""
         return _OneThread(_thread_controller(len(sys.modules)).lib_controllers)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
@@ -405,8 +401,7 @@ class Fitter:
 
     # the skeleton ---------------------------------------------------------------------------
     def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, _Posed]:
-        """Validate one fit's input and prepare its :class:`Problem` (what depends only on the
-        setup, e.g. whether its points suffice for the camera, is worked out once, in :class:`_Prepared`)."""
+        """Validate one fit's input and prepare its :class:`Problem`."""
         model, options = self.model, self.options
         image_size = _check_image_size(image_size)
         f_all = _check_landmarks(landmarks, self.scheme)
@@ -470,22 +465,17 @@ class Fitter:
 
     def _with_shape_free(self, problem: Problem) -> Problem:
         """The problem whose normal equations give the standard errors: a held shape (tracking,
-        ``fit_person``'s refits) counted as estimated, so a unit that only a shape unit can trade
-        with stays as uncertain as the landmarks leave it."""
+        ``fit_person``'s refits) counted as estimated."""
         if np.any(problem.setup.free < problem.setup.n_shape):
             return problem
         return replace(problem, setup=self._prepared_for(False).setup)
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
-        """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
-        shape, no action, the camera estimated: a warm start from a folded frame stays folded), by
-        Eq. 9 alone when the fit was warm-started, then with the fold hinge added (``normals-hinge``,
-        each weight of :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free: Eq. 9 saturates on
-        a turned triangle (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164,
-        173, 179 beside the outer eye corners) that a small lid or eyeball motion turned stays
-        turned. The refit with the fewest folded triangles is kept if it has fewer than the fit and
-        a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost
-        history (docs/estimator.md, "Folds")."""
+        """A fit of Eq. 10 that ended folded, refitted from the neutral expression and an estimated
+        camera (by Eq. 9 alone when it was warm-started, then with the fold hinge of each weight of
+        :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free; the refit with the fewest folds is
+        kept if it has fewer than the fit and a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO`
+        times the fit's (docs/estimator.md, "Folds")."""
         p0 = problem.p0.copy()
         p0[problem.setup.n_shape:] = 0.0
         warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
@@ -570,9 +560,8 @@ class _Posed(NamedTuple):
 
 
 class _Outcome(NamedTuple):
-    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the
-    rest, names, subsets, the mesh's triangles, is the Fitter's). A fit_many worker sends these
-    back (a few arrays pickle in microseconds, a whole result in hundreds)."""
+    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the rest
+    is the Fitter's); what a fit_many worker sends back."""
 
     p: np.ndarray
     camera: Camera
@@ -621,9 +610,8 @@ def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_sta
 
 @dataclass(frozen=True, eq=False)
 class _Prepared:
-    """What every fit of one Fitter and setup shares, worked out once: the setup's checks of
-    the camera (enough points, not planar), the parameter names, ids and subsets of its results,
-    the method's name. :meth:`result` makes a :class:`FitResult` of an :class:`_Outcome`."""
+    """What every fit of one Fitter and setup shares, worked out once (the camera's checks of the
+    points, the results' names and subsets); :meth:`result` makes a :class:`FitResult`."""
 
     setup: FitSetup
     model: CandideModel
@@ -670,13 +658,8 @@ class _Prepared:
                    options.focal_length, fields, options)
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
-        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
-
-        Parameters
-        ----------
-        f : ndarray (n, 2)
-            The feature points used (``landmarks[point_indices]``).
-        """
+        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
+        that computed ``out``."""
         ks, p, mse = self.setup.n_shape, out.p, out.mse
         parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields, se=out.standard_errors,
                                    undetermined=self.undetermined(out.standard_errors))
@@ -709,10 +692,8 @@ class _Prepared:
         return tuple(ids[i] for i in undetermined(se, self.ranges))
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:
-        """The head pose's points (``FitMesh.rigid_points``): the fitted face without expression,
-        ``v̄ + S·s`` (Eq. 1 with ``a = 0``), at each feature point, NaN on the contour points. The
-        action units and the jaw outline (which slides with the pose) are left out: they absorb
-        pose (docs/estimator.md, "Head pose")."""
+        """The head pose's points (``FitMesh.rigid_points``): ``v̄ + S·s`` (Eq. 1 with ``a = 0``) at
+        each feature point, NaN on the contour points (docs/estimator.md, "Head pose")."""
         X = self.setup.scheme.pair_points(self.model.deform(s))
         X[self.setup.contour] = np.nan
         return X
@@ -723,8 +704,7 @@ class _Prepared:
 # ------------------------------------------------------------------------------------------
 
 def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
-    """The warm-up face of :meth:`Fitter.start_workers`: the model's mean face seen from the
-    front (150 px per model unit, centred in 640 x 480), NaN where a point has no vertex."""
+    """The warm-up face of :meth:`Fitter.start_workers`: the mean face seen from the front in 640 x 480."""
     f = np.full((scheme.n_points, 2), np.nan)
     X = model.vertices[np.asarray(scheme.vertex_indices)]
     f[np.asarray(scheme.point_indices)] = np.column_stack([320.0 + 150.0 * X[:, 0], 240.0 - 150.0 * X[:, 1]])
@@ -732,8 +712,7 @@ def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
 
 
 def _warm_up(fitter: Fitter) -> None:
-    """One fit of :func:`_warm_landmarks` (its result dropped; a face the scheme cannot fit
-    this way is skipped): loads the compiled kernels and touches the setup's memory."""
+    """One fit of :func:`_warm_landmarks` (a face the scheme cannot fit is skipped)."""
     try:
         fitter.fit(_warm_landmarks(fitter.scheme, fitter.model), image_size=(640, 480))
     except InputError:

@@ -1,28 +1,7 @@
 """One person in many images: one shared shape ``s``, a camera and expression ``a_i`` per image
-(:meth:`candidefit.fit.fitter.Fitter.fit_person`).
-
-The joint problem is Eq. 10 summed over the images with one shape::
-
-    min  Σ_i ‖v′_i(s, a_i) − f_i‖² + λ_i·g(T̂(s, a_i))     over s and every camera_i, a_i
-
-solved approximately in three steps (one round of block-coordinate descent):
-
-1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets;
-   without its result's standard errors and checks); a view whose fit fails (bad input,
-   non-finite, a large reprojection error, a degenerate camera) is left out of the shared shape,
-   with a warning naming it;
-2. the shape step (:func:`shape_step`): the cameras and expressions of step 1 held, one damped
-   Gauss–Newton problem in ``s`` over all views' landmark and prior residuals, from the mean of
-   their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``, each view's from the solver's
-   compiled kernel); each view's prior weight is ``λ_i/n``, so that the prior on the one shape
-   counts once, not once per image;
-3. each view fitted again with the shape held at ``s`` (as ``Fitter.fit(fixed_shape=s)``, warm
-   started from step 1, its input not validated again: pose and expression free); only these
-   final results are made (FitResult and head pose), once each.
-
-The standard error of ``s`` (:func:`shape_standard_error`) is from the joint normal equations
-of all views at the final fits (those of their own standard errors), each view's camera and
-expression profiled out (their Schur complement), not conditional on them.
+(:meth:`candidefit.fit.fitter.Fitter.fit_person`): Eq. 10 summed over the images with one shape,
+by one round of block-coordinate descent (each view alone, the shape step :func:`shape_step`,
+each view again with the shape held; docs/research/identity.md, "How the shape is estimated").
 """
 
 from __future__ import annotations
