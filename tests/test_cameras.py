@@ -903,16 +903,13 @@ class _Invalid(WeakPerspectiveCamera):
         raise InputError("scale must be positive")
 
 
-def test_invalid_step_ends_or_is_rejected_by_the_rule():
+def test_invalid_step_is_rejected():
     from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
     cam = _Invalid(pose_rvec(10, 0, 0), 100.0, [0.0, 0.0])
     X, x, _ = _noisy(cam)
     count = _CountingSolve()
-    stops = StoppingRule(max_steps=5, max_tries=5, max_solves=5, rtol=0.0, invalid_stops=True, mu_min=0.0)
-    assert refine_camera(cam, X, x, stops, solve=count) is cam and count.calls == 1  # ends at once
-    count = _CountingSolve()
-    rule = StoppingRule(max_steps=3, max_tries=8, invalid_stops=False)
+    rule = StoppingRule(max_steps=3, max_tries=8)
     assert refine_camera(cam, X, x, rule, solve=count) is cam
     assert (count.calls, count.linearisations) == (8, 1)  # 8 rejected tries, then no decrease: stop
 
@@ -949,9 +946,9 @@ def test_damped_step_damping():
         seen.append(mu)
         return np.array([mu])
 
-    state, mu, tries = damped_step(solve, lambda d: "ok" if len(seen) == 3 else None, 1e-3, 8, 1e-9)
-    assert (state, tries) == ("ok", 3)
+    state, mu = damped_step(solve, lambda d: "ok" if len(seen) == 3 else None, 1e-3, 8, 1e-9)
+    assert state == "ok" and len(seen) == 3  # three tries
     assert seen == pytest.approx([1e-3, 1e-2, 1e-1]) and mu == pytest.approx(1e-2)
     seen.clear()
-    assert damped_step(solve, lambda d: None, 1.0, 4) == (None, 1e4, 4)
+    assert damped_step(solve, lambda d: None, 1.0, 4) == (None, 1e4) and len(seen) == 4
     assert damped_step(solve, lambda d: "ok", 1e-9, 8, 1e-9)[1] == 1e-9

@@ -171,7 +171,7 @@ def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.nda
             H_new, g_new, c_new = _summed(terms, s + delta)
             return (s + delta, H_new, g_new, c_new) if math.isfinite(c_new) and c_new < cost else None
 
-        state, mu, _ = damped_step(solve, trial, mu, _TRIES)
+        state, mu = damped_step(solve, trial, mu, _TRIES)
         if state is None:
             break
         s, H, g, new = state

@@ -199,7 +199,7 @@ class _Solver:
                 return None
             return c_new, cam_new, X_new, dp, e1n, e2n, g_new, r_new, o_new
 
-        state, self.mu, _ = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
+        state, self.mu = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
         if state is None:
             return False
         self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value, self.r_value, o_new = state

@@ -27,16 +27,12 @@ _C = TypeVar("_C")
 @dataclass(frozen=True)
 class StoppingRule:
     """When :func:`refine_camera` stops, and how it damps: at most ``max_steps`` linearisations,
-    ``max_tries`` damped solves per linearisation and ``max_solves`` in all (None: no limit); it
-    ends after an accepted step lowering the cost by at most ``rtol`` of it; ``invalid_stops``: a
-    step leaving the valid parameters (``stepped`` raising InputError) ends the loop, else it is
-    a rejected step; ``mu0`` the first damping (relative to diag ``JᵀJ``), ``mu_min`` its floor."""
+    ``max_tries`` damped solves each; it ends after an accepted step lowering the cost by at most
+    ``rtol`` of it; ``mu0`` the first damping (relative to diag ``JᵀJ``), ``mu_min`` its floor."""
 
     max_steps: int
     max_tries: int
-    max_solves: int | None = None
     rtol: float = 0.0
-    invalid_stops: bool = False
     mu0: float = 1e-3
     mu_min: float = 1e-9
 
@@ -57,22 +53,18 @@ def lu_solve(H: np.ndarray, g: np.ndarray, mu: float, floor: float = 1e-12) -> n
 
 
 def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarray], _T | None], mu: float,
-                max_tries: int = 8, mu_min: float = 1e-9) -> tuple[_T | None, float, int]:
+                max_tries: int = 8, mu_min: float = 1e-9) -> tuple[_T | None, float]:
     """One Levenberg–Marquardt step: ``δ = solve(μ)`` (the damped normal equations of the current
     linearisation), taken if ``trial(δ)`` (the state after the step, None when it does not lower
     the cost) is not None; otherwise ``μ`` grows tenfold and the step is solved again (up to
     ``max_tries`` times); after an accepted step ``μ`` shrinks tenfold (not below ``mu_min``).
-    Returns ``(state or None, μ, damped solves made)``."""
-    for k in range(max_tries):
+    Returns ``(state or None, μ)``."""
+    for _ in range(max_tries):
         state = trial(solve(mu))
         if state is not None:
-            return state, max(mu * 0.1, mu_min), k + 1
+            return state, max(mu * 0.1, mu_min)
         mu *= 10.0
-    return None, mu, max_tries
-
-
-class _InvalidStep(Exception):
-    """A step left the camera's valid parameters and the rule ends the loop there."""
+    return None, mu
 
 
 def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: Any = None,
@@ -80,13 +72,12 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
     """The camera minimising ``Σ w_i ‖P(X_i) − x_i‖²`` over its parameters for fixed points X (N, 3)
     seen at x (N, 2) (the landmark term of Eq. 10), by damped Gauss–Newton steps
     (:func:`damped_step`, ``solve(H, g, μ) -> δ``) from ``camera`` under ``rule``; each step is
-    taken only if it strictly lowers ``|r|²``. Returns a camera of the same class, ``camera``
-    itself when no step lowered the error."""
+    taken only if it strictly lowers ``|r|²`` (a step leaving the valid parameters is rejected).
+    Returns a camera of the same class, ``camera`` itself when no step lowered the error."""
     x = np.asarray(x, dtype=float)
     sw = None if weights is None else np.sqrt(np.asarray(weights, dtype=float))[:, None]
     cam: Any = camera
     mu = rule.mu0
-    solves = 0
 
     def residuals(c) -> np.ndarray:
         d = c.project(X) - x
@@ -94,9 +85,6 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
 
     d = residuals(cam)
     for _ in range(rule.max_steps):
-        budget = rule.max_tries if rule.max_solves is None else min(rule.max_tries, rule.max_solves - solves)
-        if budget <= 0:
-            break
         r = d.ravel()
         J = cam.jacobian_params(X)
         if sw is not None:
@@ -109,8 +97,6 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
             try:
                 new = cam.stepped(delta)
             except InputError:
-                if rule.invalid_stops:
-                    raise _InvalidStep from None
                 return None
             d_new = residuals(new)
             c = float(np.einsum("ij,ij->", d_new, d_new))
@@ -119,11 +105,7 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
         def damped(m: float, H: np.ndarray = H, g: np.ndarray = g) -> np.ndarray:
             return solve(H, g, m)
 
-        try:
-            state, mu, tries = damped_step(damped, trial, mu, budget, rule.mu_min)
-        except _InvalidStep:
-            break
-        solves += tries
+        state, mu = damped_step(damped, trial, mu, rule.max_tries, rule.mu_min)
         if state is None:
             break
         cam, c_new, d = state
