@@ -56,9 +56,6 @@ CONTOUR_MODES: tuple[str, ...] = get_args(ContourMode)
 #: that large; beyond, the camera estimates lose the digits they need).
 COORDINATE_MAX_PX = 1e6
 LAMBDA_T_DEFAULT = 10.0
-#: λ_t continuation (``Experiment.lambda_floor``): the factor the prior weight is divided by
-#: after each fold-free convergence.
-LAMBDA_RELAX_DEFAULT = 3.0
 #: Largest prior weight accepted: beyond, the prior term swamps the landmark term by more than
 #: float64 can resolve (the paper used 0.1 to 100).
 LAMBDA_T_MAX = 1e6
@@ -98,7 +95,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("DLT-lambda", "projective", False, True),
     Method("DLT-S-lambda", "projective", True, True),
 )}
-_ALIASES = {"dlt-s-λ": "DLT-S-lambda", "dlt-λ": "DLT-lambda"}
+_ALIASES = {"dlt-s-λ": "dlt-s-lambda", "dlt-λ": "dlt-lambda"}
+_BY_KEY = {name.lower(): m for name, m in METHODS.items()}
 
 
 def get_method(name: str | Method) -> Method:
@@ -107,10 +105,9 @@ def get_method(name: str | Method) -> Method:
         return name
     if not isinstance(name, str):
         raise InputError(f"method must be a method name, got {name!r}", param="method")
-    key = _ALIASES.get(name.lower(), name)
-    for n, m in METHODS.items():
-        if n.lower() == key.lower():
-            return m
+    method = _BY_KEY.get(_ALIASES.get(name.lower(), name.lower()))
+    if method is not None:
+        return method
     raise InputError(f"method must be one of {', '.join(METHODS)} (any case), got {name!r}", param="method")
 
 
@@ -232,8 +229,8 @@ class Experiment:
     ----------
     lambda_floor : float, optional
         λ_t continuation: after a fold-free convergence divide the prior weight by
-        :data:`LAMBDA_RELAX_DEFAULT` and go on, down to ``lambda_floor`` (units of ``lambda_t``);
-        the last converged fold-free state is returned.
+        :data:`~candidefit.fit.procedures.LAMBDA_RELAX_FACTOR` and go on, down to ``lambda_floor``
+        (units of ``lambda_t``); the last converged fold-free state is returned.
     lambda_s : float
         Weight of the shape ridge ``λ_s·Σ_j (d_j·s_j)²`` (``d_j`` the largest vertex
         displacement of shape unit ``j``), scaled like ``λ_t``; methods with a prior only.
@@ -303,6 +300,4 @@ def merge_options(options: FitOptions | None = None, overrides: dict | None = No
     for k in kwargs:
         if k not in known:
             raise InputError(f"unknown fit option {k!r}; the options are {', '.join(sorted(known))}", param=k)
-    if "method" in kwargs and not isinstance(kwargs["method"], (str, Method)):
-        raise InputError(f"method must be a method name, got {kwargs['method']!r}", param="method")
     return replace(options or FitOptions(), **kwargs).validated()

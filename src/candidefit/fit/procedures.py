@@ -16,7 +16,7 @@ from candidefit import geometry as cams
 from candidefit.fit.camera_step import initial_camera
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
-from candidefit.fit.options import LAMBDA_RELAX_DEFAULT, CameraKind, FitOptions, Procedure
+from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver
@@ -35,7 +35,7 @@ __all__ = [
 UNFOLD_PATIENCE = 20
 #: λ_t continuation: the factor the prior weight is divided by each time a fit has converged
 #: fold-free (until Experiment.lambda_floor).
-LAMBDA_RELAX_FACTOR = LAMBDA_RELAX_DEFAULT
+LAMBDA_RELAX_FACTOR = 3.0
 #: Relative tolerance of the joint procedure's stages (at most ``FitOptions.tol``).
 JOINT_TOL = 1e-6
 
