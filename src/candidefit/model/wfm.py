@@ -125,15 +125,16 @@ def _int(lines: _Lines, lineno: int, tok: str, what: str) -> int:
         raise lines.error(f"integer too large for {what}: {tok[:20]!r}...", lineno) from None
 
 
-def _count(lines: _Lines, what: str) -> tuple[int, list]:
-    lineno, raw, comments = lines.next_data(f"the number of {what}")
+def _count(lines: _Lines, what: str, line: tuple[int, str] | None = None) -> int:
+    """The count of ``what`` on the next data line (or on ``line``: its number and text)."""
+    lineno, raw = line or lines.next_data(f"the number of {what}")[:2]
     parts = raw.split()
     if len(parts) != 1:
         raise lines.error(f"expected the number of {what}, found {raw!r}", lineno)
     n = _int(lines, lineno, parts[0], f"the number of {what}")
     if n < 0:
         raise lines.error(f"negative number of {what}: {n}", lineno)
-    return n, comments
+    return n
 
 
 def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
@@ -150,7 +151,7 @@ def _unit_name(comments: list[tuple[int, str]]) -> tuple[str, str | None]:
 
 
 def _read_units(lines: _Lines, n_vertices: int, what: str):
-    n_units, _ = _count(lines, what)
+    n_units = _count(lines, what)
     names, fap_units, columns = [], [], []
     for u in range(n_units):
         lineno, raw, comments = lines.next_data(f"{what} {u + 1} of {n_units}")
@@ -158,12 +159,7 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
             raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line "
                               f"(the previous unit's vertex count too small?): {raw!r}", lineno)
         name, fap = _unit_name(comments)
-        parts = raw.split()
-        if len(parts) != 1:
-            raise lines.error(f"expected the number of vertices of unit {name!r}, found {raw!r}", lineno)
-        k = _int(lines, lineno, parts[0], f"the number of vertices of unit {name!r}")
-        if k < 0:
-            raise lines.error(f"negative vertex count in unit {name!r}", lineno)
+        k = _count(lines, f"vertices of unit {name!r}", (lineno, raw))
         col = np.zeros(3 * n_vertices)
         for e in range(k):
             ln, r, _c = lines.next_data(f"vertex displacement {e + 1} of {k} of unit {name!r}")
@@ -201,7 +197,7 @@ def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
 
 def _items(lines: _Lines, what: str, item: str):
     """``(index, line number, text)`` of each item of a counted list (``what``: the count's name)."""
-    n, _ = _count(lines, what)
+    n = _count(lines, what)
     for j in range(n):
         ln, r, _c = lines.next_data(f"{item} {j + 1} of {n}")
         yield j, ln, r
