@@ -380,13 +380,13 @@ class Fitter:
             return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
 
     def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
-        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [packed])``
+        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [outcomes])``
         of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
-            for k, (packed,) in chunks:
-                for i, outcome in enumerate(_unpack_chunk(packed), start=k * size):
+            for k, (outcomes,) in chunks:
+                for i, outcome in enumerate(outcomes, start=k * size):
                     if isinstance(outcome, InputError):
                         bad[i] = outcome
                         continue
@@ -740,37 +740,6 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
         return exc
 
 
-def _fit_chunk(fitter: Fitter, items: list) -> tuple:
-    """The :class:`_Outcome` of each of a chunk of fit_many items, packed for the way back:
-    the arrays of all (``p``, model points, projections) in one float array ``(n, W)`` and the
-    rest of each outcome (or its InputError) beside it; see :func:`_unpack_chunk`."""
-    outs = [_fit_outcome(fitter, item) for item in items]
-    ok = [o for o in outs if isinstance(o, _Outcome)]
-    shapes = {(o.p.shape, o.model_points.shape, o.projected.shape) for o in ok}
-    if len(shapes) != 1:  # nothing to pack (or arrays of different shapes): as they are
-        return None, outs
-    ((n_p,), x_shape, proj_shape), = shapes
-    rows = np.stack([np.concatenate([o.p, o.model_points.ravel(), o.projected.ravel()]) for o in ok])
-    none = np.empty(0)  # the arrays travel in rows
-    light = [o._replace(p=none, model_points=none, projected=none) if isinstance(o, _Outcome) else o
-             for o in outs]
-    return (rows, n_p, x_shape, proj_shape), light
-
-
-def _unpack_chunk(chunk: tuple) -> list:
-    """The outcomes (or InputErrors) of a chunk packed by :func:`_fit_chunk`, the arrays as
-    they were (each its own copy: the same values, bit for bit)."""
-    packed, light = chunk
-    if packed is None:
-        return light
-    rows, n_p, x_shape, proj_shape = packed
-    n_x = int(np.prod(x_shape))
-    out, k = [], 0
-    for o in light:
-        if isinstance(o, _Outcome):
-            row = rows[k]
-            k += 1
-            o = o._replace(p=row[:n_p].copy(), model_points=row[n_p:n_p + n_x].reshape(x_shape).copy(),
-                           projected=row[n_p + n_x:].reshape(proj_shape).copy())
-        out.append(o)
-    return out
+def _fit_chunk(fitter: Fitter, items: list) -> list:
+    """The :class:`_Outcome` (or InputError) of each of a chunk of fit_many items."""
+    return [_fit_outcome(fitter, item) for item in items]
