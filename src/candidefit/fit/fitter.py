@@ -368,7 +368,7 @@ class Fitter:
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
         n_jobs = pool.jobs if pool is not None else jobs or 1
-        items = [_batch_item(item) for item in batch]
+        items = [item if isinstance(item, tuple) and len(item) == 2 else (item, None) for item in batch]
         size = chunk_size_for(len(items), n_jobs)
         chunks = [items[i:i + size] for i in range(0, len(items), size)]
         if pool is not None:
@@ -717,13 +717,6 @@ def _warm_up(fitter: Fitter) -> None:
         fitter.fit(_warm_landmarks(fitter.scheme, fitter.model), image_size=(640, 480))
     except InputError:
         pass
-
-
-def _batch_item(item) -> tuple:
-    """``(landmarks, image_size)`` of a batch item: a ``(landmarks, image_size)`` tuple, or landmarks."""
-    if isinstance(item, tuple) and len(item) == 2:
-        return item
-    return item, None
 
 
 def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:

@@ -49,12 +49,6 @@ class UnitTies:
         return {n: tuple(js) for n, js in out.items()}
 
 
-def _columns(model: CandideModel, scheme: LandmarkScheme) -> np.ndarray:
-    """``A`` at the scheme's feature points off the contour: x and y, (2·P, K)."""
-    K = model.n_animation_units
-    return scheme.without_contour().pair_rows(model.A).reshape(-1, 3, K)[:, :2, :].reshape(-1, K)
-
-
 def _partner(j: int, names: tuple[str, ...]) -> int | None:
     """The other side's unit of a left/right FAP pair (``close_t_l_eyelid`` ↔ ``close_t_r_eyelid``)."""
     tail = names[j].split(" ", 1)[-1]
@@ -71,11 +65,22 @@ def _cos(u: np.ndarray, v: np.ndarray) -> float:
 
 
 @lru_cache(maxsize=16)
-def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
+def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
+    """The units of ``model`` that ``scheme``'s feature points cannot tell apart (see :class:`UnitTies`);
+    none for a scheme with every used vertex (synthetic faces: a noise-free fit recovers every unit).
+
+    >>> from candidefit.model.lookup import load_model
+    >>> from candidefit.fit.schemes import ibug68
+    >>> m = load_model()
+    >>> ties = unit_ties(m, ibug68())
+    >>> sorted(m.animation_unit_ids[j] for j in ties.groups()[m.animation_unit_index("AUV6")])
+    ['AUV10', 'AUV7', 'FAP19', 'FAP20']
+    """
     check_scheme_vertices(scheme, model)
     if set(model.used_vertices) <= set(scheme.vertex_indices.tolist()):
         return UnitTies(scheme.name, {})  # every vertex seen (synthetic faces): the camera tells them apart
-    B = _columns(model, scheme)
+    K = model.n_animation_units  # B: A at the feature points off the contour, x and y (2·P, K)
+    B = scheme.without_contour().pair_rows(model.A).reshape(-1, 3, K)[:, :2, :].reshape(-1, K)
     names, ids = model.animation_unit_names, model.animation_unit_ids
     live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max()), 1e-300)
     kept: list[int] = []
@@ -91,17 +96,3 @@ def _ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
         else:
             kept.append(j)
     return UnitTies(scheme.name, tied)
-
-
-def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
-    """The units of ``model`` that ``scheme``'s feature points cannot tell apart (see :class:`UnitTies`);
-    none for a scheme with every used vertex (synthetic faces: a noise-free fit recovers every unit).
-
-    >>> from candidefit.model.lookup import load_model
-    >>> from candidefit.fit.schemes import ibug68
-    >>> m = load_model()
-    >>> ties = unit_ties(m, ibug68())
-    >>> sorted(m.animation_unit_ids[j] for j in ties.groups()[m.animation_unit_index("AUV6")])
-    ['AUV10', 'AUV7', 'FAP19', 'FAP20']
-    """
-    return _ties(model, scheme)

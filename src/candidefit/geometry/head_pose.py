@@ -64,10 +64,6 @@ def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return ang
 
 
-def _residuals(R: np.ndarray, s: float, t: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return s * X @ R[:2].T + t - x
-
-
 def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
     """``d r / d [δ, s, t]`` (2N, 6) of the residuals at ``exp([δ]_x) R``."""
     Y = X @ R.T
@@ -109,7 +105,7 @@ def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
     """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
-    r = _residuals(Rs[0], s, t, X, x).ravel()
+    r = (s * X @ Rs[0][:2].T + t - x).ravel()
     J = _jacobian(Rs[0], s, X)
     cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
     angles, A, dk = _angles_and_jacobians(Rs, frame)
