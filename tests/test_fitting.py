@@ -429,7 +429,9 @@ def test_fit_many_chunks_keep_input_order_bit_for_bit(model):
         assert [json.dumps(_dict_without_time(r)) for r in many] == one
         for r, r1 in zip(many, singles, strict=True):
             assert np.array_equal(r.mesh.v_hat, r1.mesh.v_hat) and np.array_equal(r.mesh.landmarks, r1.mesh.landmarks)
-            assert r.mesh.model_points.flags.owndata and r.warnings == r1.warnings
+            points = r.mesh.model_points  # its own memory, not a view into a chunk's
+            assert points.base is None or memoryview(points.base).nbytes == points.nbytes
+            assert r.warnings == r1.warnings
         assert [r.image_size for r in many] == [size for _, size in batch]
         assert all(r.diagnostics.time_s > 0 for r in many)
     # a bad face among many: its error (the first in input order), however the chunks fall
