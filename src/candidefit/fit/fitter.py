@@ -625,7 +625,7 @@ class _Prepared:
     lambda_c: float
     contour: str
     focal_length: float | None
-    parameter_fields: dict
+    unit_indices: dict
     options: FitOptions | None = None
 
     @classmethod
@@ -642,10 +642,7 @@ class _Prepared:
         ks = setup.n_shape
         free_mask = np.zeros(K, dtype=bool)
         free_mask[setup.free] = True
-        fields = dict(
-            shape_names=model.shape_unit_names, animation_names=model.animation_unit_names,
-            shape_ids=model.shape_unit_ids, animation_ids=model.animation_unit_ids,
-            model_fingerprint=model.fingerprint,
+        indices = dict(
             estimated_shape=tuple(int(i) for i in setup.free if i < ks),
             estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
             non_estimable_shape=setup.shape_split.non_estimable,
@@ -655,14 +652,14 @@ class _Prepared:
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
         return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
                    options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, fields, options)
+                   options.focal_length, indices, options)
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
         that computed ``out``."""
-        ks, p, mse = self.setup.n_shape, out.p, out.mse
-        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields, se=out.standard_errors,
-                                   undetermined=self.undetermined(out.standard_errors))
+        ks, p, mse, se = self.setup.n_shape, out.p, out.mse, out.standard_errors
+        parameters = FitParameters.for_model(self.model, p[:ks].copy(), p[ks:].copy(), **self.unit_indices, se=se,
+                                             undetermined=self.undetermined(se))
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
@@ -688,7 +685,7 @@ class _Prepared:
         """The short ids of the units not determined for this face (:func:`candidefit.fit.uncertainty.undetermined`)."""
         if se is None:
             return ()
-        ids = self.parameter_fields["shape_ids"] + self.parameter_fields["animation_ids"]
+        ids = self.model.shape_unit_ids + self.model.animation_unit_ids
         return tuple(ids[i] for i in undetermined(se, self.ranges))
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:

@@ -72,7 +72,7 @@ class FitParameters:
     @classmethod
     def for_model(cls, model: CandideModel, s: Any, a: Any, **indices: Any) -> FitParameters:
         """The parameters ``s``, ``a`` of ``model`` (names and ids taken from it); ``indices``:
-        the ``estimated_*``, ``non_estimable_*`` and ``*_subsets`` fields."""
+        the other fields (``estimated_*``, ``non_estimable_*``, ``*_subsets``, ``se``, ``undetermined``)."""
         return cls(np.asarray(s, dtype=float), np.asarray(a, dtype=float), model.shape_unit_names,
                    model.animation_unit_names, model.shape_unit_ids, model.animation_unit_ids, **indices,
                    model_fingerprint=model.fingerprint)
