@@ -9,6 +9,7 @@ calibrated pinhole camera is).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -150,13 +151,9 @@ class FitPose:
     @classmethod
     def from_dict(cls, d: dict) -> FitPose:
         """The pose of a :meth:`to_dict` output (None in JSON is NaN)."""
-        se, aniso = d.get("standard_errors"), d.get("anisotropy")
-
-        def num(v: Any) -> float:
-            return float("nan") if v is None else float(v)
-
-        se = None if se is None else [num(se[k]) for k in ("yaw", "pitch", "roll")]
-        return cls.of(PinholeCamera.from_dict(d), se, None if aniso is None else num(aniso))
+        se = d.get("standard_errors")
+        se = None if se is None else [math.nan if se[k] is None else se[k] for k in ("yaw", "pitch", "roll")]
+        return cls.of(PinholeCamera.from_dict(d), se, d.get("anisotropy"))
 
 
 def _pose_focal(result: FitResult, landmarks: np.ndarray) -> tuple[float, tuple[float, float]]:

@@ -251,11 +251,10 @@ class Fitter:
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
-        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False,
-                                                                              not self.experiment.untied_units)}
-        self.method = self._prepared[False].setup.method
-        self.term = self._prepared[False].setup.prior.term(self.options.prior,
-                                                           hinge_weight=self.experiment.hinge_weight)
+        self._prepared: dict[bool, _Prepared] = {}
+        setup = self.setup()
+        self.method = setup.method
+        self.term = setup.prior.term(self.options.prior, hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
         self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
         self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters, by the points given
@@ -640,8 +639,7 @@ class _Prepared:
                   "estimated from them") if camera.needs_3d_points and not setup.spans_3d else None
         K = setup.basis.shape[2]
         ks = setup.n_shape
-        free_mask = np.zeros(K, dtype=bool)
-        free_mask[setup.free] = True
+        free_mask = np.isin(np.arange(K), setup.free)
         indices = dict(
             estimated_shape=tuple(int(i) for i in setup.free if i < ks),
             estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),

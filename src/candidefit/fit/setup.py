@@ -104,12 +104,9 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     """
     method = get_method(options.method)
     check_scheme_vertices(scheme, model)
-    pi = np.asarray(scheme.point_indices)
-    vi = np.asarray(scheme.vertex_indices)
-    contour = np.asarray(scheme.contour, dtype=bool)
     if options.contour == "exclude":
         scheme = scheme.without_contour()
-        pi, vi, contour = pi[~contour], vi[~contour], contour[~contour]
+    pi, vi, contour = scheme.point_indices, scheme.vertex_indices, scheme.contour
     allowed_a = None
     if method.action_units == "a6":
         allowed_a = [model.animation_unit_index(u) for u in A6_UNITS]
@@ -142,19 +139,18 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     outline = jaw_outline_edges(model)
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
-    setup = FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
-                     contour, options.contour, outline,
-                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
-                     contour_candidates=on_outline,
-                     free_basis=free_basis,
-                     spans_3d=_spans_3d(scheme.pair_points(model.vertices)),
-                     free_triangles=tri_free,
-                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
-                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
-                     outline_columns=vertex_columns(on_outline[5]),
-                     shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
-                     edge_vertices=np.asarray(scheme.edge_vertices), edge_t=np.asarray(scheme.edge_t))
-    return setup
+    return FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
+                    contour, options.contour, outline,
+                    block_local=tuple(np.searchsorted(free, U) for U in blocks),
+                    contour_candidates=on_outline,
+                    free_basis=free_basis,
+                    spans_3d=_spans_3d(scheme.pair_points(model.vertices)),
+                    free_triangles=tri_free,
+                    prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
+                    basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
+                    outline_columns=vertex_columns(on_outline[5]),
+                    shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
+                    edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t)
 
 
 def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int) -> np.ndarray:

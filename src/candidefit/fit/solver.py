@@ -71,9 +71,8 @@ class _Solver:
             self.ridge = (float(lambda_s) * setup.shape_ridge_weights, np.zeros(setup.free.size))
         #: the ridge as the fused kernel takes it (empty arrays: none)
         self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
-        idx, _, _, _, v_bar_o, basis_o = setup.contour_candidates
+        idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
         #: the dynamic contour (:meth:`rematch_contour`) as the kernels take it, or None
-        _, ov, E, allowed, _, _ = setup.contour_candidates
         self.contour = (tuple(Contour(np.ascontiguousarray(self.f[idx]), E, allowed, ov, idx))
                         if contour and idx.size else None)
         #: the outline the trial steps compute (none without the dynamic contour)

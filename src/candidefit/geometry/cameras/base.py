@@ -99,9 +99,7 @@ def _positive(value: Any, name: str) -> float:
 
 
 def _check_params(p: Any, n: int, cls: str) -> np.ndarray:
-    p = np.asarray(p, dtype=float)
-    if p.shape != (n,):
-        raise InputError(f"{cls} parameters must have shape ({n},), got {p.shape}")
+    p = _check_delta(p, n, cls, "parameters", None)
     if not np.all(np.isfinite(p)):
         raise InputError(f"{cls} parameters contain NaN or infinite values")
     return p
@@ -136,10 +134,10 @@ def _in_chart(cam: _T, rvec: np.ndarray) -> _T:
     return cam
 
 
-def _check_delta(delta: Any, n: int, cls: str) -> np.ndarray:
+def _check_delta(delta: Any, n: int, cls: str, what: str = "step delta", param: str | None = "delta") -> np.ndarray:
     d = np.asarray(delta, dtype=float)
     if d.shape != (n,):
-        raise InputError(f"{cls} step delta must have shape ({n},), got {d.shape}", param="delta")
+        raise InputError(f"{cls} {what} must have shape ({n},), got {d.shape}", param=param)
     return d
 
 
