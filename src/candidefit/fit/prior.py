@@ -85,7 +85,7 @@ class TopologyPrior:
     e2_bar: np.ndarray
     de1: np.ndarray
     de2: np.ndarray
-    area_bar: np.ndarray | None = None
+    area_bar: np.ndarray
     columns: TriangleColumns = field(init=False, repr=False)
 
     @classmethod
@@ -105,7 +105,7 @@ class TopologyPrior:
     def term(self, name: str, **params) -> PriorTerm:
         """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
         recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
-        return _build_prior(name, self.n_bar, self._areas, params)
+        return _build_prior(name, self.n_bar, self.area_bar, params)
 
     def edges(self, p: np.ndarray):
         """Edges of the deformed triangles for parameters ``p`` (K,) (the compiled
@@ -128,13 +128,8 @@ class TopologyPrior:
         return self._normals.value(*self.edges(p))
 
     @property
-    def _areas(self) -> np.ndarray:
-        """:attr:`area_bar`, or unit areas (every triangle weighted alike) when it is None."""
-        return self.area_bar if self.area_bar is not None else np.ones(len(self.n_bar))
-
-    @property
     def _normals(self) -> NormalsPrior:
-        return NormalsPrior(self.n_bar, self._areas)
+        return NormalsPrior(self.n_bar, self.area_bar)
 
 
 # ------------------------------------------------------------------------------------------
