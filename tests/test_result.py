@@ -360,6 +360,8 @@ def test_from_dict_bad_input(model, fits):
     with pytest.raises(InputError, match="^the result of another model: it lacks the shape unit 'Head height' "
                                          rf"\(1 shape units, the model \(fingerprint {own}\) has 14\)$"):
         FitResult.from_dict({**d, "shape": {"x": 1.0}}, model)
+    with pytest.raises(InputError, match=r"^bad value in the result: unknown warning code 'nope'$"):
+        FitResult.from_dict({**d, "warnings": ["nope: a warning of no known kind"]}, model)
     with pytest.raises(InputError, match="face 1 asked for, but the result has 1 face"):
         FitResult.from_dict({"faces": [d]}, model, face=1)
     with pytest.raises(InputError, match="must be a mapping"):

@@ -22,7 +22,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.camera_step import FitPose
-from candidefit.fit.checks import WARNING_CODES, FitWarning, finite_values
+from candidefit.fit.checks import FitWarning, finite_values
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, camera_from_dict
 from candidefit.geometry.rotations import R_FRONTAL
@@ -380,16 +380,6 @@ def _by_name(values: Mapping, names: tuple[str, ...], what: str) -> np.ndarray:
     return _floats(list(values.values()), (len(names),), what)
 
 
-def _warnings(strings: list) -> tuple[FitWarning, ...]:
-    out = []
-    for s in strings:
-        code, _, message = str(s).partition(": ")
-        if code not in WARNING_CODES:
-            raise InputError(f"unknown warning code {code!r} in warnings", param="d")
-        out.append(FitWarning(code, message))
-    return tuple(out)
-
-
 def check_same_model(result: FitResult | Mapping, model: CandideModel, what: str = "a result",
                      path: str | Path | None = None) -> None:
     """InputError (``param='model'``, naming ``path``) unless ``result`` (a FitResult, or a face of
@@ -471,7 +461,8 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
         landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
     size, focal, options, pose = d.get("image_size"), d.get("focal_length"), d.get("options"), d["pose"]
     result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
-                 pose=None if pose is None else FitPose.from_dict(pose), warnings=_warnings(d["warnings"]),
+                 pose=None if pose is None else FitPose.from_dict(pose),
+                 warnings=tuple(FitWarning(*str(w).partition(": ")[::2]) for w in d["warnings"]),
                  image_size=None if size is None else (int(size[0]), int(size[1])),
                  focal_length=None if focal is None else float(focal),
                  options=None if options is None else FitOptions.from_dict(options))
