@@ -55,29 +55,23 @@ WARNING_CODES: dict[str, str] = {
 
 #: How far (fraction of the image's larger side) a feature point may lie outside the image.
 OUTSIDE_MARGIN = 0.10
-#: Largest RMS reprojection error, as a fraction of the feature points' RMS radius. Measured:
-#: at most 0.11 over every method on the demo photos, 0.14 over the synthetic evaluation with
-#: its sweeps (A6-WP); random points give about 1.
+#: Largest RMS reprojection error, as a fraction of the feature points' RMS radius (the thresholds'
+#: measurements: docs/research/figures.md, "Sanity checks" and "Plausibility warnings").
 MAX_RMSE_RATIO = 0.25
 #: Smallest RMS radius (pixels) of the feature points of a face the fit can say much about: an
-#: iBUG inter-ocular distance of about 10 px (measured 1.44 and 1.66 times the RMS radius of
-#: ibug68's paired points on einstein.pts and image_0010.pts).
+#: iBUG inter-ocular distance of about 10 px.
 MIN_FACE_RADIUS_PX = 7.0
 #: Plausible pinhole focal lengths, in units of the image's larger side (fields of view of
 #: about 2° to 160°); the pinhole fit keeps the estimated focal length inside.
 FOCAL_RANGE = (0.1, 30.0)
 #: Largest plausible |yaw| of the head pose, degrees.
 MAX_YAW_DEG = 90.0
-#: Plausible ranges of the units, ``|s_j| <= SHAPE_UNIT_MAX`` and ``|a_j| <= ACTION_UNIT_MAX``
-#: (the model's units are scaled so that ±1 is a large deformation). Measured: the 5,000 MUCT
-#: faces fitted by DLT-S-λ reach at most |s| = 2.67 and |a| = 0.97; the bounds are 1.5 and 2
-#: times that. One landmark moved by 150 px drives units to ±7 (docs/estimator.md, "Sanity checks").
+#: Plausible ranges of the units, ``|s_j| <= SHAPE_UNIT_MAX`` and ``|a_j| <= ACTION_UNIT_MAX``.
 SHAPE_UNIT_MAX = 4.0
 ACTION_UNIT_MAX = 2.0
 #: A feature point is an outlier when its residual under the best affine camera of the mean face
 #: has a robust z-score (median, 1.4826·MAD of all residuals) above OUTLIER_Z and exceeds
-#: OUTLIER_RADIUS_RATIO of the feature points' RMS radius. Measured on the 5,000 MUCT faces:
-#: largest z-score 8.4 at the 99.9th percentile; 2 faces above (both a misplaced annotation).
+#: OUTLIER_RADIUS_RATIO of the feature points' RMS radius.
 OUTLIER_Z = 10.0
 OUTLIER_RADIUS_RATIO = 0.5
 #: Fewest feature points for the outlier check (the MAD of fewer says little).

@@ -36,12 +36,9 @@ __all__ = [
 A6_UNITS = ("AUV0", "AUV11", "AUV2", "AUV3", "AUV14", "AUV5")
 MethodName = Literal["A", "A6", "A-WP", "A6-WP", "WP-S", "DLT", "DLT-S", "DLT-lambda", "DLT-S-lambda"]
 #: Camera models of a fit: the kinds of :data:`candidefit.geometry.cameras.CAMERAS`, in its order
-#: (named here, not imported: making options imports neither SciPy nor the compiled kernels, so
-#: that ``candidefit batch``'s client, which never fits, does not; tests/test_fitting.py checks
-#: that the two agree).
+#: (named here so that options import neither SciPy nor the kernels; tests/test_fitting.py checks them).
 CameraKind = Literal["weak", "pinhole", "projective"]
-#: The prior terms of :data:`candidefit.fit.prior.PRIORS`, in its order (named here for the same
-#: reason).
+#: The prior terms of :data:`candidefit.fit.prior.PRIORS`, in its order (named here, likewise).
 PriorName = Literal["normals", "area-normals", "turn-hinge", "normals-hinge"]
 #: Treatments of the sliding jaw-line (contour) landmarks.
 ContourMode = Literal["fixed", "exclude", "dynamic"]

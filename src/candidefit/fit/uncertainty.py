@@ -1,13 +1,8 @@
-"""Standard errors of the fitted units from the Gauss–Newton covariance of Eq. 10 at the solution.
-
-``v_j = σ̂²·(H⁻¹)_jj`` with ``H = JᵀJ + λ_t·J_gᵀJ_g (+ ridge)`` the joint normal equations of the
-camera and every estimated unit at the final state (the alternation estimates the subsets in
-turn, but its fixed point is a stationary point of the joint cost) and ``σ̂² = ‖r‖² / (2n −
-tr(H⁻¹JᵀJ))`` the landmarks' noise; the standard error is ``√(a_j·v_j + b_j²)``, ``(a_j, b_j)``
-calibrated per unit on synthetic faces for the scheme and method (:data:`SE_CALIBRATION`; the
-prior's bias does not shrink with the noise: docs/research/uncertainty.md), ``(1, 0)`` where
-none is. A unit whose standard error exceeds its typical range (:func:`typical_ranges`) is not
-determined by these landmarks for this face.
+"""Standard errors of the fitted units from the Gauss–Newton covariance of Eq. 10 at the solution:
+``√(a_j·v_j + b_j²)``, ``v_j = σ̂²·(H⁻¹)_jj`` of the joint normal equations of the camera and every
+estimated unit, ``(a_j, b_j)`` calibrated per unit (:data:`SE_CALIBRATION`, ``(1, 0)`` where none
+is; docs/research/uncertainty.md). A unit whose standard error exceeds its typical range
+(:func:`typical_ranges`) is not determined by these landmarks for this face.
 """
 
 from __future__ import annotations
