@@ -124,14 +124,9 @@ class LandmarkScheme:
         v2 = np.where(t == 0.0, v, v2)
         for arr in (p, v, c, v2, t):
             arr.setflags(write=False)
-        object.__setattr__(self, "name", name)
-        object.__setattr__(self, "n_points", n)
-        object.__setattr__(self, "point_indices", p)
-        object.__setattr__(self, "vertex_indices", v)
-        object.__setattr__(self, "contour", c)
-        object.__setattr__(self, "point_names", names)
-        object.__setattr__(self, "edge_vertices", v2)
-        object.__setattr__(self, "edge_t", t)
+        for key, value in zip(("name", "n_points", "point_indices", "vertex_indices", "contour", "point_names",
+                               "edge_vertices", "edge_t"), (name, n, p, v, c, names, v2, t), strict=True):
+            object.__setattr__(self, key, value)
 
     @property
     def has_edge_pairs(self) -> bool:

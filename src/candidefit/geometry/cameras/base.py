@@ -67,6 +67,7 @@ def _points(X: Any) -> np.ndarray:
 
 
 _FLOAT64 = np.dtype(np.float64)
+_T = TypeVar("_T")
 
 
 def _plain_points(X: Any) -> bool:
@@ -108,7 +109,11 @@ def _check_params(p: Any, n: int, cls: str) -> np.ndarray:
 def _unchecked(cls, **fields):
     """An instance of the frozen dataclass ``cls`` with ``fields`` as given, without
     ``__post_init__`` (the caller guarantees valid, read-only values)."""
-    obj = object.__new__(cls)
+    return _set(object.__new__(cls), **fields)
+
+
+def _set(obj: _T, **fields) -> _T:
+    """``obj`` (a frozen dataclass) with ``fields`` set."""
     for name, value in fields.items():
         object.__setattr__(obj, name, value)
     return obj
@@ -124,14 +129,10 @@ def _rotation_vector(value: Any) -> np.ndarray:
     return _readonly(normalized_rotvec(_frozen_array(value, (3,), "rvec")))
 
 
-_T = TypeVar("_T")
-
-
 def _in_chart(cam: _T, rvec: np.ndarray) -> _T:
     """``cam`` holding ``rvec`` exactly as given (not normalised): ``with_params`` serves
     optimisers, whose Jacobian is taken at their own parameters."""
-    object.__setattr__(cam, "rvec", _frozen_array(rvec, (3,), "rvec"))
-    return cam
+    return _set(cam, rvec=_frozen_array(rvec, (3,), "rvec"))
 
 
 def _check_delta(delta: Any, n: int, cls: str, what: str = "step delta", param: str | None = "delta") -> np.ndarray:

@@ -22,6 +22,7 @@ from candidefit.geometry.cameras.base import (
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
+    _set,
     _step,
     _step_error,
     _unchecked,
@@ -58,12 +59,10 @@ class PinholeCamera(_Rotated):
     focal_range: tuple[float, float] | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "rvec", _rotation_vector(self.rvec))
-        object.__setattr__(self, "t", _frozen_array(self.t, (3,), "t"))
-        object.__setattr__(self, "focal_length", _positive(self.focal_length, "focal_length"))
-        object.__setattr__(self, "principal_point", _frozen_array(self.principal_point, (2,), "principal_point"))
-        object.__setattr__(self, "estimate_focal", bool(self.estimate_focal))
-        object.__setattr__(self, "focal_range", _focal_range(self.focal_range))
+        _set(self, rvec=_rotation_vector(self.rvec), t=_frozen_array(self.t, (3,), "t"),
+             focal_length=_positive(self.focal_length, "focal_length"),
+             principal_point=_frozen_array(self.principal_point, (2,), "principal_point"),
+             estimate_focal=bool(self.estimate_focal), focal_range=_focal_range(self.focal_range))
 
     @classmethod
     def for_image(cls, rvec: Any, t: Any, focal_length: float, width: int, height: int,

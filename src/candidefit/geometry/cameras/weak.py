@@ -19,6 +19,7 @@ from candidefit.geometry.cameras.base import (
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
+    _set,
     _step,
     _step_error,
     _unchecked,
@@ -47,9 +48,8 @@ class WeakPerspectiveCamera(_Rotated):
     t: np.ndarray
 
     def __post_init__(self):
-        object.__setattr__(self, "rvec", _rotation_vector(self.rvec))
-        object.__setattr__(self, "scale", _positive(self.scale, "scale"))
-        object.__setattr__(self, "t", _frozen_array(self.t, (2,), "t"))
+        _set(self, rvec=_rotation_vector(self.rvec), scale=_positive(self.scale, "scale"),
+             t=_frozen_array(self.t, (2,), "t"))
 
     @property
     def matrix(self) -> np.ndarray:
