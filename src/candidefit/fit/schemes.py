@@ -170,10 +170,7 @@ class LandmarkScheme:
 
     def without_contour(self) -> LandmarkScheme:
         """The same scheme without the face-outline (contour) pairs."""
-        keep = ~self.contour
-        return LandmarkScheme(f"{self.name}-nocontour", self.n_points, self.point_indices[keep],
-                              self.vertex_indices[keep], self.contour[keep], self.point_names,
-                              self.edge_vertices[keep], self.edge_t[keep])
+        return self._pairs(~self.contour, f"{self.name}-nocontour")
 
     def restricted(self, available) -> LandmarkScheme:
         """The scheme without the pairs whose point is not ``available`` (bool, ``n_points``): a
@@ -184,9 +181,11 @@ class LandmarkScheme:
             raise InputError(f"scheme {self.name!r}: availability mask of {ok.size} points for "
                              f"{self.n_points}")
         keep = ok[self.point_indices]
-        if keep.all():
-            return self
-        return LandmarkScheme(self.name, self.n_points, self.point_indices[keep], self.vertex_indices[keep],
+        return self if keep.all() else self._pairs(keep, self.name)
+
+    def _pairs(self, keep: np.ndarray, name: str) -> LandmarkScheme:
+        """The scheme ``name`` of the pairs ``keep`` (bool, one per pair)."""
+        return LandmarkScheme(name, self.n_points, self.point_indices[keep], self.vertex_indices[keep],
                               self.contour[keep], self.point_names, self.edge_vertices[keep], self.edge_t[keep])
 
     def vertex_of(self, point: int) -> int | None:

@@ -133,15 +133,11 @@ class _Solver:
         if self.has_fixed:
             self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
 
-    def fixed_offset(self, i0, i1, t) -> np.ndarray | float:
-        """Displacement of correspondence points by the parameters that are not estimated
-        (held at their start values, e.g. a fixed shape): an (n, 3) array, or 0.0 when every
-        parameter is estimated or held at zero."""
-        if not self.has_fixed:
-            return 0.0
-        pf = self.p_fixed
+    def fixed_offset(self, i0, i1, t) -> np.ndarray:
+        """Displacement (n, 3) of correspondence points by the parameters that are not estimated
+        (held at their start values, e.g. a fixed shape; used when :attr:`has_fixed`)."""
         b = self.setup.basis
-        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
+        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
