@@ -99,19 +99,6 @@ def _positive(value: Any, name: str) -> float:
     return v
 
 
-def _check_params(p: Any, n: int, cls: str) -> np.ndarray:
-    p = _check_delta(p, n, cls, "parameters", None)
-    if not np.all(np.isfinite(p)):
-        raise InputError(f"{cls} parameters contain NaN or infinite values")
-    return p
-
-
-def _unchecked(cls, **fields):
-    """An instance of the frozen dataclass ``cls`` with ``fields`` as given, without
-    ``__post_init__`` (the caller guarantees valid, read-only values)."""
-    return _set(object.__new__(cls), **fields)
-
-
 def _set(obj: _T, **fields) -> _T:
     """``obj`` (a frozen dataclass) with ``fields`` set."""
     for name, value in fields.items():
@@ -127,23 +114,6 @@ def _step(a: np.ndarray, d: np.ndarray) -> np.ndarray:
 def _rotation_vector(value: Any) -> np.ndarray:
     """A camera's ``rvec``: shape (3,), finite, normalised to ``|rvec| <= π``, read-only."""
     return _readonly(normalized_rotvec(_frozen_array(value, (3,), "rvec")))
-
-
-def _in_chart(cam: _T, rvec: np.ndarray) -> _T:
-    """``cam`` holding ``rvec`` exactly as given (not normalised): ``with_params`` serves
-    optimisers, whose Jacobian is taken at their own parameters."""
-    return _set(cam, rvec=_frozen_array(rvec, (3,), "rvec"))
-
-
-def _check_delta(delta: Any, n: int, cls: str, what: str = "step delta", param: str | None = "delta") -> np.ndarray:
-    d = np.asarray(delta, dtype=float)
-    if d.shape != (n,):
-        raise InputError(f"{cls} {what} must have shape ({n},), got {d.shape}", param=param)
-    return d
-
-
-def _step_error(cls: str, what: str) -> InputError:
-    return InputError(f"the {cls} step delta leaves the valid parameters: {what}", param="delta")
 
 
 def _focal_range(value: Any) -> tuple[float, float] | None:
@@ -183,11 +153,38 @@ def _pose_entries(R: np.ndarray, rvec: np.ndarray) -> dict:
 
 
 class _CameraBase:
-    """The default :meth:`linearize` (a camera with a cheaper joint pass overrides it)."""
+    """The default :meth:`linearize` (a camera with a cheaper joint pass overrides it) and the
+    checks of parameter vectors and steps the cameras share."""
+
+    @property
+    def n_params(self) -> int:
+        raise NotImplementedError
 
     def linearize(self: Camera, X: Any) -> tuple:
         """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
         return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
+
+    def _delta(self, delta: Any, what: str = "step delta", param: str | None = "delta") -> np.ndarray:
+        """``delta`` as a float vector of :attr:`n_params` entries, else InputError."""
+        d, n = np.asarray(delta, dtype=float), self.n_params
+        if d.shape != (n,):
+            raise InputError(f"{type(self).__name__} {what} must have shape ({n},), got {d.shape}", param=param)
+        return d
+
+    def _params(self, p: Any) -> np.ndarray:
+        """``p`` as finite parameters of this camera (:attr:`params`), else InputError."""
+        p = self._delta(p, "parameters", None)
+        if not np.all(np.isfinite(p)):
+            raise InputError(f"{type(self).__name__} parameters contain NaN or infinite values")
+        return p
+
+    def _step_error(self, what: str) -> InputError:
+        return InputError(f"the {type(self).__name__} step delta leaves the valid parameters: {what}", param="delta")
+
+    def _unchecked(self, **fields) -> Self:
+        """A camera of this class with ``fields`` as given, without ``__post_init__`` (the caller
+        guarantees valid, read-only values)."""
+        return _set(object.__new__(type(self)), **fields)
 
 
 class _Rotated(_CameraBase):
@@ -203,6 +200,11 @@ class _Rotated(_CameraBase):
     @cached_property
     def _R_jac(self) -> np.ndarray:
         return _readonly(rotation_matrix_jacobian(self.rvec))
+
+    def _in_chart(self, rvec: np.ndarray) -> Self:
+        """This camera holding ``rvec`` exactly as given (not normalised): ``with_params`` serves
+        optimisers, whose Jacobian is taken at their own parameters."""
+        return _set(self, rvec=_frozen_array(rvec, (3,), "rvec"))
 
     def normalized(self) -> Self:
         """This camera with ``|rvec| <= π`` (one from :meth:`with_params` or ``stepped`` may exceed it);

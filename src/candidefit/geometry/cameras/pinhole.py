@@ -10,12 +10,9 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras.base import (
-    _check_delta,
-    _check_params,
     _focal_range,
     _frozen_array,
     _image_centre,
-    _in_chart,
     _points,
     _pose_entries,
     _positive,
@@ -24,8 +21,6 @@ from candidefit.geometry.cameras.base import (
     _rotation_vector,
     _set,
     _step,
-    _step_error,
-    _unchecked,
 )
 
 
@@ -97,10 +92,10 @@ class PinholeCamera(_Rotated):
 
     def with_params(self, p: Any) -> PinholeCamera:
         """A camera with parameters ``p`` (as :attr:`params`), other fields kept, ``rvec`` as given."""
-        p = _check_params(p, self.n_params, "PinholeCamera")
+        p = self._params(p)
         f = p[6] if self.estimate_focal else self.focal_length
-        return _in_chart(PinholeCamera(p[:3], p[3:6], f, self.principal_point, self.estimate_focal, self.focal_range),
-                         p[:3])
+        return PinholeCamera(p[:3], p[3:6], f, self.principal_point, self.estimate_focal,
+                             self.focal_range)._in_chart(p[:3])
 
     @classmethod
     def estimate(cls, X: Any, x: Any, *, weights: Any = None, image_size: Any = None,
@@ -145,7 +140,7 @@ class PinholeCamera(_Rotated):
         InputError
             If the focal length would not be positive or a parameter not finite (``param="delta"``).
         """
-        d = _check_delta(delta, self.n_params, "PinholeCamera")
+        d = self._delta(delta)
         f = self.focal_length
         if self.estimate_focal:
             f += float(d[6])
@@ -153,9 +148,9 @@ class PinholeCamera(_Rotated):
                 f = min(max(f, self.focal_range[0]), self.focal_range[1])
         rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[3:6])
         if not (f > 0 and math.isfinite(f) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise _step_error("PinholeCamera", "the focal length must stay positive and every parameter finite")
-        return _unchecked(type(self), rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,
-                          estimate_focal=self.estimate_focal, focal_range=self.focal_range)
+            raise self._step_error("the focal length must stay positive and every parameter finite")
+        return self._unchecked(rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,
+                               estimate_focal=self.estimate_focal, focal_range=self.focal_range)
 
     def depth(self, X: Any) -> np.ndarray:
         """Camera z of the points (..., N); positive means in front of the camera."""

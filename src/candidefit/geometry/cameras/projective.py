@@ -12,14 +12,11 @@ import scipy.linalg
 from candidefit.errors import InputError
 from candidefit.geometry.cameras.base import (
     _CameraBase,
-    _check_delta,
-    _check_params,
     _frozen_array,
     _plain_points,
     _points,
     _pose_entries,
     _readonly,
-    _unchecked,
 )
 from candidefit.geometry.cameras.pinhole import PinholeCamera
 from candidefit.geometry.kernels import linearize_points, project_points
@@ -89,7 +86,7 @@ class ProjectiveCamera(_CameraBase):
         return self.P.ravel().copy()
 
     def with_params(self, p: Any) -> ProjectiveCamera:
-        return ProjectiveCamera(_check_params(p, 12, "ProjectiveCamera").reshape(3, 4))
+        return ProjectiveCamera(self._params(p).reshape(3, 4))
 
     def normalized(self) -> Self:
         """This camera (no rotation vector to normalise)."""
@@ -111,8 +108,8 @@ class ProjectiveCamera(_CameraBase):
     def stepped(self, delta: Any) -> Self:
         """The camera ``P + delta`` (row-major): neither the rank nor finiteness is checked (a
         non-finite step gives a non-finite cost, which the solver rejects)."""
-        d = _check_delta(delta, 12, "ProjectiveCamera")
-        return _unchecked(type(self), P=_readonly(self.P + d.reshape(3, 4)))
+        d = self._delta(delta)
+        return self._unchecked(P=_readonly(self.P + d.reshape(3, 4)))
 
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2) (the compiled

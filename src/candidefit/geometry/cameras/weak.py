@@ -9,10 +9,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from candidefit.geometry.cameras.base import (
-    _check_delta,
-    _check_params,
     _frozen_array,
-    _in_chart,
     _points,
     _pose_entries,
     _positive,
@@ -21,8 +18,6 @@ from candidefit.geometry.cameras.base import (
     _rotation_vector,
     _set,
     _step,
-    _step_error,
-    _unchecked,
 )
 
 
@@ -71,8 +66,8 @@ class WeakPerspectiveCamera(_Rotated):
 
     def with_params(self, p: Any) -> WeakPerspectiveCamera:
         """A camera with parameters ``p`` (as :attr:`params`), ``rvec`` kept as given."""
-        p = _check_params(p, 6, "WeakPerspectiveCamera")
-        return _in_chart(WeakPerspectiveCamera(p[:3], p[3], p[4:6]), p[:3])
+        p = self._params(p)
+        return WeakPerspectiveCamera(p[:3], p[3], p[4:6])._in_chart(p[:3])
 
     @classmethod
     def estimate(cls, X: Any, x: Any, *, weights: Any = None) -> WeakPerspectiveCamera:
@@ -96,12 +91,12 @@ class WeakPerspectiveCamera(_Rotated):
         InputError
             If the scale would not be positive or a parameter not finite (``param="delta"``).
         """
-        d = _check_delta(delta, 6, "WeakPerspectiveCamera")
+        d = self._delta(delta)
         s = self.scale + float(d[3])
         rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[4:6])
         if not (s > 0 and math.isfinite(s) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise _step_error("WeakPerspectiveCamera", "the scale must stay positive and every parameter finite")
-        return _unchecked(type(self), rvec=rvec, scale=s, t=t)
+            raise self._step_error("the scale must stay positive and every parameter finite")
+        return self._unchecked(rvec=rvec, scale=s, t=t)
 
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2): ``x = s (R X)_{xy} + t``."""
