@@ -106,11 +106,6 @@ def _set(obj: _T, **fields) -> _T:
     return obj
 
 
-def _step(a: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """``a + d`` as a new read-only array."""
-    return _readonly(a + d)
-
-
 def _rotation_vector(value: Any) -> np.ndarray:
     """A camera's ``rvec``: shape (3,), finite, normalised to ``|rvec| <= π``, read-only."""
     return _readonly(normalized_rotvec(_frozen_array(value, (3,), "rvec")))

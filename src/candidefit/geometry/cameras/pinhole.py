@@ -16,11 +16,11 @@ from candidefit.geometry.cameras.base import (
     _points,
     _pose_entries,
     _positive,
+    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
     _set,
-    _step,
 )
 
 
@@ -146,7 +146,7 @@ class PinholeCamera(_Rotated):
             f += float(d[6])
             if self.focal_range is not None:
                 f = min(max(f, self.focal_range[0]), self.focal_range[1])
-        rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[3:6])
+        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[3:6])
         if not (f > 0 and math.isfinite(f) and np.isfinite(rvec).all() and np.isfinite(t).all()):
             raise self._step_error("the focal length must stay positive and every parameter finite")
         return self._unchecked(rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,

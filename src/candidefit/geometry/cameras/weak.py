@@ -13,11 +13,11 @@ from candidefit.geometry.cameras.base import (
     _points,
     _pose_entries,
     _positive,
+    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
     _set,
-    _step,
 )
 
 
@@ -93,7 +93,7 @@ class WeakPerspectiveCamera(_Rotated):
         """
         d = self._delta(delta)
         s = self.scale + float(d[3])
-        rvec, t = _step(self.rvec, d[:3]), _step(self.t, d[4:6])
+        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[4:6])
         if not (s > 0 and math.isfinite(s) and np.isfinite(rvec).all() and np.isfinite(t).all()):
             raise self._step_error("the scale must stay positive and every parameter finite")
         return self._unchecked(rvec=rvec, scale=s, t=t)
