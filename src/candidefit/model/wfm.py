@@ -224,11 +224,6 @@ def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
     return np.array(rows, dtype=np.int64).reshape(-1, 3)
 
 
-def _read_texture(lines: _Lines) -> tuple[str, ...]:
-    """The raw lines of the texture section (kept for writing the file back)."""
-    return tuple(r for _j, _ln, r in _items(lines, "texture items", "texture item"))
-
-
 def _read_global_motion(lines: _Lines) -> np.ndarray:
     """The global motion block: rotation, scale and translation rows (3 x 3)."""
     rows = []
@@ -257,8 +252,8 @@ def _read_section(lines: _Lines, sec: str, raw: str, found: dict[str, Any]) -> N
         if units not in found:
             raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
         found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
-    elif sec == "texture":
-        found[sec] = _read_texture(lines)
+    elif sec == "texture":  # its raw lines, kept for writing the file back
+        found[sec] = tuple(r for _j, _ln, r in _items(lines, "texture items", "texture item"))
     elif sec == "global_motion":
         found[sec] = _read_global_motion(lines)
     else:
