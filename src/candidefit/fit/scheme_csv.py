@@ -124,15 +124,15 @@ def _scheme_row(cells: list[str], cols, n_vertices: int, used: set, path: Path,
     return p, c, (v, *_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
 
 
-def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
+def read_scheme_csv(path, model=None) -> LandmarkScheme:
     """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``
     (or ``ibug68_index_0based,candide3_vertex``; :func:`write_scheme_csv` writes it).
 
     ``#`` lines and blank lines are skipped; ``contour`` is 0/1 (true/false, yes/no);
     ``edge_vertex`` and ``edge_t`` (both or neither) put a pair at ``(1 − t)·v[vertex] +
     t·v[edge_vertex]``; an empty ``vertex`` is a point without a vertex. ``model`` (default: the
-    default model) checks the vertices; ``n_points`` defaults to ``max(point) + 1`` (68 for the
-    ``ibug68_...`` header). The scheme is named after the file's stem.
+    default model) checks the vertices; the scheme has ``max(point) + 1`` points (68 for the
+    ``ibug68_...`` header) and is named after the file's stem.
 
     Raises
     ------
@@ -172,10 +172,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         raise InputError("scheme file has a header but no pairs", path)
     top = max(seen)
     ibug = header[cols.point] == "ibug68_index_0based"
-    if n_points is None:
-        n_points = 68 if ibug and top < 68 else top + 1
-    elif top >= n_points:
-        raise InputError(f"point {top} out of range for {n_points} points", path, seen[top])
+    n_points = 68 if ibug and top < 68 else top + 1
     point_names: tuple[str, ...] | None = None
     if cols.name is not None:
         point_names = tuple(names.get(k, "") for k in range(n_points))
