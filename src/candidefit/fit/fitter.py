@@ -592,14 +592,13 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
-def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float,
-             rho: float | None = None, plausible: bool = True) -> _Outcome:
+def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float, rho: float,
+             plausible: bool) -> _Outcome:
     """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
     (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit;
-    ``rho``: the feature points' RMS radius, if known; ``plausible``: with the plausibility checks)."""
+    ``rho``: the feature points' RMS radius; ``plausible``: with the plausibility checks)."""
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
-    rho = checks.rms_radius(pb.f) if rho is None else rho
     warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho)
     if plausible and not any(w.code == "non_finite" for w in warns):
         warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
