@@ -269,17 +269,10 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
                     estimate_focal: bool, focal_range: tuple[float, float] | None
                     ) -> tuple[PinholeCamera | None, float]:
     """Minimise ``1/2 sum_i w_i |project(X_i) - x_i|²`` over the pose (and an estimated focal length
-    within ``focal_range``) by Levenberg-Marquardt with the analytic Jacobian: the rotation is
-    updated as ``exp([δ]_x) R``, each step solves ``(H + μ diag H) Δ = -g`` and is taken if it lowers
-    the cost; it ends when the decrease predicted by the Gauss-Newton model is below 1e-14 of the cost
-    (taking that last step when it is within rounding) or an accepted step lowers the cost by less than
-    1e-15 relative. A refinement that has not ended after 100 steps (e.g. one running away towards an
-    orthographic limit) gives no camera.
-
-    Returns
-    -------
-    camera, cost
-        None and inf when the start gives no finite cost or the refinement does not converge.
+    within ``focal_range``) by Levenberg-Marquardt, the rotation updated as ``exp([δ]_x) R``, until the
+    predicted decrease is below :data:`_LM_PTOL` or an accepted step's below :data:`_LM_FTOL` of the
+    cost. Returns ``(camera, cost)``, ``(None, inf)`` without a finite start or convergence in
+    :data:`_LM_MAX_STEPS` steps.
     """
     est_f = estimate_focal
     s = state
