@@ -294,8 +294,8 @@ def _solver_at(fitter, seed):
     from candidefit.fit.procedures import _start
 
     _, faces = benchmark_faces(fitter.model, seed + 1, 0)
-    _, posed = fitter._problem(faces[seed], IMAGE_SIZE, None, None)
-    return _start(posed.problem, rematch=True)[0]
+    _, problem = fitter._problem(faces[seed], IMAGE_SIZE, None, None)
+    return _start(problem, rematch=True)[0]
 
 
 def test_interpolated_rows_list_exactly_their_nonzero_basis_columns(fitter):

@@ -34,11 +34,11 @@ def test_solver_ridge_is_its_finite_difference_gradient(model):
     ks = model.n_shape_units
     fitter = Fitter(model, "ibug68", experiment=Experiment(lambda_s=800.0))
     _, fs = benchmark_faces(model, 3, 0)
-    _, posed = fitter._problem(fs[2], IMAGE_SIZE, None, None)
-    solver = _start(posed.problem, rematch=True)[0]
+    _, problem = fitter._problem(fs[2], IMAGE_SIZE, None, None)
+    solver = _start(problem, rematch=True)[0]
     rho, target = solver.ridge
     free = solver.setup.free
-    want = np.where(free < ks, posed.problem.lambda_s * _d2(model)[np.minimum(free, ks - 1)], 0.0)
+    want = np.where(free < ks, problem.lambda_s * _d2(model)[np.minimum(free, ks - 1)], 0.0)
     np.testing.assert_allclose(rho, want, rtol=1e-13)
     assert np.count_nonzero(rho) == np.count_nonzero(free < ks) > 0
     pf = np.random.default_rng(3).normal(0, 0.1, free.size)

@@ -288,10 +288,10 @@ class Fitter:
         """
         t_start = time.perf_counter()
         fitter = self._for_points(landmarks)
-        prep, posed = fitter._problem(landmarks, image_size, initial, fixed_shape)
+        prep, problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
-            outcome = fitter._solve(posed, t_start)
-        return prep.result(posed.problem.f, outcome.image_size, outcome)
+            outcome = fitter._solve(problem, t_start)
+        return prep.result(problem.f, outcome.image_size, outcome)
 
     def _for_points(self, landmarks) -> Fitter:
         """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
@@ -399,7 +399,7 @@ class Fitter:
         return results
 
     # the skeleton ---------------------------------------------------------------------------
-    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, _Posed]:
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
         """Validate one fit's input and prepare its :class:`Problem`."""
         model, options = self.model, self.options
         image_size = _check_image_size(image_size)
@@ -440,15 +440,14 @@ class Fitter:
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
             if self.experiment.lambda_s:
                 lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
-        return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term,
-                                    lam_s, self.experiment.lambda_floor), rho)
+        return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
+                             self.experiment.lambda_floor, rho)
 
-    def _solve(self, posed: _Posed, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
+    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
         caller set them); ``checked=False``: without standard errors and plausibility checks (a fit
         whose result is not made); ``normal``: keep their normal equations (``_Outcome.normal``)."""
         numeric: list[str] = []
-        problem = posed.problem
         se = matrices = None
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
@@ -459,7 +458,7 @@ class Fitter:
                 with_shape = self._with_shape_free(problem)
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
-        out = _outcome(problem, state, measured, numeric, t_start, posed.rho, checked)
+        out = _outcome(problem, state, measured, numeric, t_start, problem.rho, checked)
         return out._replace(standard_errors=se, normal=matrices if normal else None)
 
     def _with_shape_free(self, problem: Problem) -> Problem:
@@ -549,13 +548,6 @@ class _OneThread:
         for lib, n in self.changed:
             lib.set_num_threads(n)
         return False
-
-
-class _Posed(NamedTuple):
-    """A validated fit: its :class:`Problem` and the feature points' RMS radius (for the checks)."""
-
-    problem: Problem
-    rho: float
 
 
 class _Outcome(NamedTuple):
@@ -721,8 +713,7 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
     t_start = time.perf_counter()
     try:
         fitter = fitter._for_points(landmarks)
-        _, posed = fitter._problem(landmarks, image_size, None, None)
-        return fitter._solve(posed, t_start)
+        return fitter._solve(fitter._problem(landmarks, image_size, None, None)[1], t_start)
     except InputError as exc:
         return exc
 

@@ -117,7 +117,7 @@ class _ViewTerms:
 
     def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
-        self.f, self.camera, self.p, self.cols = start.posed.problem.f, start.outcome.camera, start.p.copy(), cols
+        self.f, self.camera, self.p, self.cols = start.problem.f, start.outcome.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
         if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
             _update_contour(corr, setup, self.camera, self.p, self.f)
@@ -228,7 +228,7 @@ class _Start(NamedTuple):
     """A view's fit as the alternation uses it (the solver's outcome, its result not yet made):
     the validated problem and what the solver found."""
 
-    posed: Any
+    problem: Any
     outcome: Any
 
     @property
@@ -236,20 +236,20 @@ class _Start(NamedTuple):
         return self.outcome.p
 
 
-def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
+def _solve(fitter: Fitter, problem, checked: bool = True) -> _Start:
     """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result;
     ``checked``: with what its result needs (standard errors, their normal equations, checks)."""
-    return _Start(posed, fitter._solve(posed, time.perf_counter(), checked, normal=checked))
+    return _Start(problem, fitter._solve(problem, time.perf_counter(), checked, normal=checked))
 
 
 def _checked(fitter: Fitter, start: _Start) -> _Start:
     """``start``, solved again if it was not checked."""
-    return start if start.outcome.standard_errors is not None else _solve(fitter, start.posed)
+    return start if start.outcome.standard_errors is not None else _solve(fitter, start.problem)
 
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
     """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(fixed_shape).result(start.posed.problem.f, start.outcome.image_size, start.outcome)
+    return fitter._prepared_for(fixed_shape).result(start.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
@@ -259,8 +259,7 @@ def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     p0 = start.p.copy()
     p0[~prep.free_mask] = 0.0
     p0[:len(shape)] = shape
-    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera)
-    return _solve(fitter, start.posed._replace(problem=problem))
+    return _solve(fitter, replace(start.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera))
 
 
 def _bad_reason(start: _Start) -> str | None:
@@ -282,12 +281,12 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
             if isinstance(fitter, InputError):
                 raise fitter
             fitter = fitters[k] = fitter._for_points(view.landmarks)
-            posed = fitter._problem(view.landmarks, view.image_size, None, None)[1]
+            problem = fitter._problem(view.landmarks, view.image_size, None, None)[1]
         except InputError as exc:
             starts.append(None)
             left_out[k] = f"bad input: {exc}"
             continue
-        start = _solve(fitter, posed, checked=len(views) == 1)
+        start = _solve(fitter, problem, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:

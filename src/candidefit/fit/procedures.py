@@ -44,8 +44,9 @@ JOINT_TOL = 1e-6
 class Problem:
     """One fit, validated and prepared: the feature points ``f`` with model vertices, the camera
     ``kind``, the start parameters ``p0`` and a warm start's ``camera0`` (None: estimated), the prior
-    weight used ``lambda_t`` (0 without prior) and term, and the research settings' effective
-    ``lambda_s`` and ``lambda_floor`` (:class:`~candidefit.fit.options.Experiment`).
+    weight used ``lambda_t`` (0 without prior) and term, the research settings' effective
+    ``lambda_s`` and ``lambda_floor`` (:class:`~candidefit.fit.options.Experiment`) and the feature
+    points' RMS radius ``rho`` (for the checks).
     """
 
     setup: FitSetup
@@ -59,6 +60,7 @@ class Problem:
     term: PriorTerm
     lambda_s: float = 0.0
     lambda_floor: float | None = None
+    rho: float = math.nan
 
 
 @dataclass
