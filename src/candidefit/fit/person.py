@@ -91,16 +91,13 @@ def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter | Input
     once); the InputError of a scheme that is not one."""
     from candidefit.fit.fitter import Fitter
 
-    made: dict = {}
-    for v in views:
-        if v.scheme is not None and v.scheme is not fitter.scheme and v.scheme != fitter.scheme \
-                and v.scheme not in made:
-            try:
-                made[v.scheme] = Fitter(fitter.model, v.scheme, fitter.options)
-            except InputError as exc:
-                made[v.scheme] = exc
-    return [fitter if v.scheme is None or v.scheme is fitter.scheme or v.scheme == fitter.scheme
-            else made[v.scheme] for v in views]
+    made: dict = {None: fitter, fitter.scheme: fitter}
+    for scheme in dict.fromkeys(v.scheme for v in views if v.scheme not in made):  # each other scheme once
+        try:
+            made[scheme] = Fitter(fitter.model, scheme, fitter.options)
+        except InputError as exc:
+            made[scheme] = exc
+    return [made[v.scheme] for v in views]
 
 
 @functools.lru_cache(maxsize=16)
