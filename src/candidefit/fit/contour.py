@@ -78,9 +78,7 @@ def _update_contour(corr: _Corr, setup: FitSetup, camera, p: np.ndarray, f: np.n
     (point-to-segment over the outline edges on its side of the face, as eos does; the compiled
     :func:`candidefit.fit.kernels.match_contour`).
 
-    Returns the indices of the correspondences that were updated."""
-    if setup.contour_candidates[0].size == 0:
-        return setup.contour_candidates[0]
+    Returns the indices of the correspondences that were updated (the setup has contour points)."""
     idx, ov, E, allowed, x2 = projected_outline(setup, camera, p)
     return match_contour((np.ascontiguousarray(f[idx]), E, allowed, ov, idx), x2, (corr.i0, corr.i1, corr.t))
 
