@@ -1,12 +1,5 @@
-"""The result of a fit, in groups, and its JSON form.
-
-A :class:`FitResult` holds the fitted ``camera`` and the groups :class:`FitParameters` (``s``,
-``a`` of Eq. 1, by unit name or short id: ``result.parameters["AUV11"]``), :class:`FitDiagnostics`
-(errors, ``e_flip``, ``g(T̂)``, how the fit went), :class:`FitMesh` (``v̂``, the feature points and
-their fitted model points), the head ``pose`` (a :class:`~candidefit.fit.camera_step.FitPose`,
-None when there is none: the ``no_head_pose`` warning says why) and ``warnings`` (codes in
-:data:`candidefit.fit.checks.WARNING_CODES`). A result that is not :attr:`FitResult.finite`
-must not be used.
+"""The result of a fit (:class:`FitResult`: the camera, :class:`FitParameters`,
+:class:`FitDiagnostics`, :class:`FitMesh`, the head pose, the warnings), its meshes and its JSON form.
 """
 
 from __future__ import annotations

@@ -1,11 +1,6 @@
-"""One damped Gauss–Newton (Levenberg–Marquardt) loop, its stopping rules as parameters.
-
-:func:`damped_step` is one step (the damping ``μ`` grown tenfold until a trial lowers the cost;
-the fit's solver takes it for its block Gauss–Seidel steps); :func:`refine_camera` repeats it to
-refine a camera for fixed model points, its callers differing only in the :class:`StoppingRule`
-and the linear solve: the A/A6 camera
-(:func:`candidefit.fit.procedures.best_weak_perspective`) and ``estimate_weak_perspective(refine=True)``
-(:data:`CONVERGED`).
+"""One damped Gauss–Newton (Levenberg–Marquardt) step, :func:`damped_step` (the fit's solver takes
+it), and the camera refinement for fixed model points that repeats it, :func:`refine_camera`, its
+stopping rule (:class:`StoppingRule`) and linear solve as parameters.
 """
 
 from __future__ import annotations

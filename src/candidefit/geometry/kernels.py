@@ -1,10 +1,6 @@
 """Compiled kernels (numba) of the projective camera: projection, its Jacobians, the normalised
-DLT's system and null vector, and the package's one Cholesky factorisation.
-
-They are the only implementation of ``ProjectiveCamera.project`` / ``linearize`` and of
-:func:`candidefit.geometry.estimation.estimate_projective_dlt`, whose callers check the input.
-Each kernel is compiled at its first call and cached on disk (``cache=True``; ``NUMBA_CACHE_DIR``
-overrides where); tests/test_kernels.py checks each against its plain formula.
+DLT's system and null vector, and the package's one Cholesky factorisation (their callers check
+the input; cached on disk, ``cache=True``; tests/test_kernels.py checks each against its plain formula).
 """
 
 from __future__ import annotations
