@@ -692,8 +692,7 @@ class _Prepared:
 def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
     """The warm-up face of :meth:`Fitter.start_workers`: the mean face seen from the front in 640 x 480."""
     f = np.full((scheme.n_points, 2), np.nan)
-    X = model.vertices[np.asarray(scheme.vertex_indices)]
-    f[np.asarray(scheme.point_indices)] = np.column_stack([320.0 + 150.0 * X[:, 0], 240.0 - 150.0 * X[:, 1]])
+    f[scheme.point_indices] = [320.0, 240.0] + 150.0 * model.vertices[scheme.vertex_indices, :2] * [1.0, -1.0]
     return f
 
 

@@ -124,8 +124,7 @@ class _ViewTerms:
         self.rows = (np.argsort(~nz, axis=1, kind="stable").astype(np.int64), nz.sum(axis=1).astype(np.int64))
         self.prior, self.term = setup.prior, fitter.term
         self.lam = start.outcome.lambda_used * prior_share if setup.method.prior else 0.0
-        pc = _prior_columns(setup, tuple(int(c) for c in cols))
-        self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
+        self.prior_args = self.term.arrays(_prior_columns(setup, tuple(int(c) for c in cols)))
 
     def _state(self, s: np.ndarray) -> tuple:
         p = self.p.copy()

@@ -173,6 +173,10 @@ class PriorTerm:
             parts.append(w_h * np.maximum(cos0 - np.einsum("ij,ij->i", n, nb), 0.0))
         return np.concatenate(parts)
 
+    def arrays(self, c: TriangleColumns) -> tuple:
+        """The term on the triangles ``c`` as the kernels take it (:class:`~candidefit.fit.kernels.PriorArrays`)."""
+        return (c.tri, c.ptr, c.cols, c.de, self.n_bar, *self.weights)
+
     def value(self, e1: np.ndarray, e2: np.ndarray) -> float:
         """``g = ‖r‖²`` over all triangles (the compiled :func:`candidefit.fit.kernels.prior_value`)."""
         w, w_h, cos0 = self.weights

@@ -14,7 +14,6 @@ from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
     Contour,
-    PriorArrays,
     VertexBasis,
     interpolate_rows,
     linearized_step,
@@ -60,10 +59,7 @@ class _Solver:
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
         self.last_cost = float("nan")
-        pc = setup.prior_columns
-        w, w_h, cos0 = self.term.weights
-        #: the prior as the kernels take it: the triangles' sparsity and the term
-        self._prior_args = tuple(PriorArrays(pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, w, w_h, cos0))
+        self._prior_args = self.term.arrays(setup.prior_columns)  # the prior as the kernels take it
         #: the shape ridge's weights ρ_j = λ_s·d_j² per free parameter and the values it pulls to
         #: (None: no ridge)
         self.ridge: tuple[np.ndarray, np.ndarray] | None = None

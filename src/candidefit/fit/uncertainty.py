@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from scipy.linalg import lapack
 
-from candidefit.fit.kernels import PriorArrays, normal_equations
+from candidefit.fit.kernels import normal_equations
 from candidefit.fit.se_calibration import SE_CALIBRATION
 from candidefit.model.candide import CandideModel
 
@@ -120,13 +120,10 @@ def _prior_hessian(pb: Problem, state: FitState, nc: int) -> np.ndarray:
     lam = state.lambda_used if pb.setup.method.prior else 0.0
     if not lam:
         return np.zeros((N, N))
-    setup, term = pb.setup, pb.term
-    pc = setup.prior_columns
-    prior = PriorArrays(pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, *term.weights)
-    e1, e2 = setup.prior.edges(state.p)
+    e1, e2 = pb.setup.prior.edges(state.p)
     none = np.zeros((0, 2)), np.zeros((0, 2, 3)), np.zeros((0, 2, nc))
     pts = np.zeros((0, 3)), np.zeros((0, 3, N - nc)), np.zeros((0, N - nc), dtype=np.int64), np.zeros(0, np.int64)
-    return normal_equations(none, pts, np.zeros((0, 2)), nc, lam, e1, e2, tuple(prior))[0]
+    return normal_equations(none, pts, np.zeros((0, 2)), nc, lam, e1, e2, pb.term.arrays(pb.setup.prior_columns))[0]
 
 
 def typical_ranges(model: CandideModel) -> np.ndarray:
