@@ -253,12 +253,8 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     :func:`~candidefit.geometry.gauss_newton.refine_camera` (rule :data:`WEAK_REFINE`).
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
-    flat, ptr = block_columns([np.arange(0)], cam.n_params)
-
-    def solve(H: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray:
-        return block_gauss_seidel(H, g, flat, ptr, mu)
-
-    return refine_camera(cam, X, f, WEAK_REFINE, solve=solve)
+    flat, ptr = block_columns([np.arange(0)], cam.n_params)  # the camera's columns, one block
+    return refine_camera(cam, X, f, WEAK_REFINE, solve=lambda H, g, mu: block_gauss_seidel(H, g, flat, ptr, mu))
 
 
 #: The procedure of each ``Method.procedure``.
