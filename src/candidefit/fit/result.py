@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -298,13 +298,8 @@ class FitResult:
                           "non_estimable_animation": names(p.animation_names, p.non_estimable_animation)},
             "subsets": {"shape": [names(p.shape_names, U) for U in p.shape_subsets],
                         "animation": [names(p.animation_names, U) for U in p.animation_subsets]},
-            "e_flip": int(g.e_flip), "e_flipw": float(g.e_flipw), "mse_px2": float(g.mse_px2),
-            "reprojection_rmse_px": float(g.reprojection_rmse_px), "prior": float(g.prior),
-            "landmark_indices": m.landmark_indices, "landmarks": m.landmarks,
-            "projected_landmarks": m.projected_landmarks, "cost_history": list(g.cost_history),
-            "iterations": int(g.iterations), "converged": bool(g.converged), "time_s": float(g.time_s),
-            "lambda_t": float(g.lambda_t), "lambda_t_effective": float(g.lambda_t_effective),
-            "lambda_c": float(g.lambda_c), "contour": g.contour, "finite": self.finite,
+            **asdict(g), "landmark_indices": m.landmark_indices, "landmarks": m.landmarks,
+            "projected_landmarks": m.projected_landmarks, "finite": self.finite,
             "warnings": [str(w) for w in self.warnings], "warning_codes": [w.code for w in self.warnings],
             # additions for from_dict
             "model_points": m.model_points, "image_size": None if self.image_size is None else list(self.image_size),
@@ -364,6 +359,11 @@ def _floats(values: Any, shape: tuple | None = None, name: str = "") -> np.ndarr
 
 def _float(value: Any) -> float:
     return math.nan if value is None else float(value)
+
+
+#: How the JSON values of :class:`FitDiagnostics` are read (the others by :func:`_float`).
+_DIAGNOSTIC_TYPES: dict[str, Any] = {"e_flip": int, "iterations": int, "converged": bool, "contour": str,
+                                     "cost_history": lambda v: tuple(_float(c) for c in v)}
 
 
 def _by_name(values: Mapping, names: tuple[str, ...], what: str) -> np.ndarray:
@@ -437,13 +437,8 @@ def _unit_id(unit: str, model: CandideModel) -> str:
 
 def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:
     parameters = _parameters(d, model)
-    diagnostics = FitDiagnostics(
-        mse_px2=_float(d["mse_px2"]), reprojection_rmse_px=_float(d["reprojection_rmse_px"]),
-        e_flip=int(d["e_flip"]), e_flipw=_float(d["e_flipw"]), prior=_float(d["prior"]),
-        cost_history=tuple(_float(c) for c in d["cost_history"]), iterations=int(d["iterations"]),
-        converged=bool(d["converged"]), time_s=_float(d["time_s"]), lambda_t=_float(d["lambda_t"]),
-        lambda_t_effective=_float(d["lambda_t_effective"]), lambda_c=_float(d["lambda_c"]),
-        contour=str(d["contour"]))
+    diagnostics = FitDiagnostics(**{f.name: _DIAGNOSTIC_TYPES.get(f.name, _float)(d[f.name])
+                                    for f in fields(FitDiagnostics)})
     landmarks = _floats(d["landmarks"], None, "landmarks").reshape(-1, 2)
     n = len(landmarks)
     points = d.get("model_points")
