@@ -190,18 +190,15 @@ def scheme_csv_text(scheme: LandmarkScheme) -> str:
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
     w.writerow(["point", "vertex", "contour", _EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL])
-    names = scheme.point_names
-
-    def name(p: int) -> str:
-        return "" if names is None else names[p]
+    names = scheme.point_names or ("",) * scheme.n_points
 
     for p, v, c, v2, t in zip(scheme.point_indices.tolist(), scheme.vertex_indices.tolist(), scheme.contour.tolist(),
                               scheme.edge_vertices.tolist(), scheme.edge_t.tolist(), strict=True):
-        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", name(p)])
+        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", names[p]])
     paired = set(scheme.point_indices.tolist())
     for p in range(scheme.n_points):
         if p not in paired:
-            w.writerow([p, "", 0, "", "", name(p)])
+            w.writerow([p, "", 0, "", "", names[p]])
     return out.getvalue()
 
 
