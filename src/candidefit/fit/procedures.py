@@ -142,10 +142,9 @@ def alternating(pb: Problem) -> FitState:
 
 def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
            patience: int) -> tuple[tuple, int, bool]:
-    """Outer iterations ``its`` at one prior weight, until the cost decreases by less than ``tol``
-    (relative) -- unless triangles are still folded: then up to ``patience`` more iterations
-    while the cost falls and the folds do not grow. Returns the best state ``(cost, camera, p,
-    correspondences)`` (with the dynamic contour the cost is not monotone), the last iteration
+    """Outer iterations ``its`` at one prior weight until the cost decreases by less than ``tol``
+    (relative; while triangles are folded, up to ``patience`` more as long as the cost falls and the
+    folds do not grow). Returns the best ``(cost, camera, p, correspondences)``, the last iteration
     and whether the level converged."""
     best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
     folds_at_tol, it = None, its.start - 1
@@ -172,10 +171,9 @@ def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: lis
 
 def _continuation(pb: Problem, solver: _Solver, run: tuple, best: tuple, it: int,
                   floor: float) -> tuple[tuple, int, bool, float]:
-    """The λ_t continuation (``Experiment.lambda_floor``): while the converged fit is fold-free,
-    divide the weight by :data:`LAMBDA_RELAX_FACTOR` (down to ``floor``) and go on from the best
-    state; a fold ends it at the last fold-free state. ``run``: the correspondences, whether the
-    contour is dynamic, the cost history. Returns ``(best, it, converged, lambda used)``."""
+    """The λ_t continuation (``Experiment.lambda_floor``): while the converged fit is fold-free, divide
+    the weight by :data:`LAMBDA_RELAX_FACTOR` (down to ``floor``) and go on; a fold ends it at the last
+    fold-free state. ``run``: ``(correspondences, dynamic, history)``. Returns ``(best, it, converged, λ)``."""
     corr, dynamic, history = run
     its = range(it + 1, pb.options.max_iterations + 1)
     fold_free, lam_used, converged = None, solver.lam, True
