@@ -41,6 +41,11 @@ def fingerprint_of(arrays: Sequence[np.ndarray], texts: Sequence[tuple[str | Non
     return h.hexdigest()
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
 def _unit_id(name: str) -> str:
     """Short identifier of an animation unit: ``AUV0``, ``FAP3`` (else its whole name)."""
     m = re.match(r"^(AUV)\s*(\d+)\b", name) or re.match(r"^(FAP)\s*(\d+)\b", name)
@@ -78,19 +83,13 @@ class CandideModel:
 
     def __post_init__(self):
         for name in ("vertices", "shape_units", "animation_units", "global_motion"):
-            arr = np.array(getattr(self, name), dtype=np.float64)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-        tri = np.array(self.triangles, dtype=np.int64).reshape(-1, 3)
-        tri.setflags(write=False)
-        object.__setattr__(self, "triangles", tri)
+            object.__setattr__(self, name, _readonly(np.array(getattr(self, name), dtype=np.float64)))
+        object.__setattr__(self, "triangles", _readonly(np.array(self.triangles, dtype=np.int64).reshape(-1, 3)))
         if not self.shape_unit_fap_units:
             object.__setattr__(self, "shape_unit_fap_units", (None,) * len(self.shape_unit_names))
         for name, k in (("animation_parameters", self.n_animation_units), ("shape_parameters", self.n_shape_units)):
             val = getattr(self, name)
-            val = np.zeros(k) if val is None else np.array(val, dtype=np.float64)
-            val.setflags(write=False)
-            object.__setattr__(self, name, val)
+            object.__setattr__(self, name, _readonly(np.zeros(k) if val is None else np.array(val, dtype=np.float64)))
 
     # --- sizes and names -------------------------------------------------------------------
     @property
@@ -128,17 +127,13 @@ class CandideModel:
     def basis(self) -> np.ndarray:
         """``[S A]`` (3N x (K_s + K_a)), the basis of Eq. 1 in all parameters ``p = [s; a]``
         (computed once per model, read-only)."""
-        basis = np.hstack([self.shape_units, self.animation_units])
-        basis.setflags(write=False)
-        return basis
+        return _readonly(np.hstack([self.shape_units, self.animation_units]))
 
     @cached_property
     def used_vertices(self) -> np.ndarray:
         """Sorted indices of the vertices that at least one triangle uses (104 of 113; computed
         once per model, read-only)."""
-        used = np.unique(self.triangles)
-        used.setflags(write=False)
-        return used
+        return _readonly(np.unique(self.triangles))
 
     @cached_property
     def animation_unit_ids(self) -> tuple[str, ...]:
