@@ -441,11 +441,9 @@ def shared_vertex_points(a: LandmarkScheme, b: LandmarkScheme) -> tuple[np.ndarr
     the order of ``a``'s pairs (e.g. the iBUG-equivalent Face Mesh points).
     """
     of_b = {int(v): int(p) for p, v in zip(b.point_indices, b.vertex_indices, strict=True)}
-    hits = [(int(p), of_b[int(v)]) for p, v in zip(a.point_indices, a.vertex_indices, strict=True)
-            if int(v) in of_b]
-    pa, pb = (np.array(x, dtype=np.int64) for x in zip(*hits, strict=True)) if hits else (
-        np.zeros(0, np.int64), np.zeros(0, np.int64))
-    return pa, pb
+    hits = np.array([(int(p), of_b[int(v)]) for p, v in zip(a.point_indices, a.vertex_indices, strict=True)
+                     if int(v) in of_b], dtype=np.int64).reshape(-1, 2)
+    return hits[:, 0].copy(), hits[:, 1].copy()
 
 
 def all_vertices(model) -> LandmarkScheme:
