@@ -118,11 +118,8 @@ def triangle_columns(de1: np.ndarray, de2: np.ndarray, free: np.ndarray, tri: np
     edge changes ``de1, de2`` (K, T, 3) per unit of each parameter.
     """
     d = np.concatenate([de1[free][:, tri], de2[free][:, tri]], axis=2)  # (F, T_f, 6)
-    nz = np.any(d != 0.0, axis=2).T  # (T_f, F)
-    counts = nz.sum(axis=1)
-    ptr = np.zeros(len(tri) + 1, dtype=np.int64)
-    np.cumsum(counts, out=ptr[1:])
-    q, j = np.nonzero(nz)  # row-major: triangles in order, columns increasing
+    ptr, j = vertex_columns(d.transpose(1, 2, 0))  # each triangle's columns, as a vertex's of a basis
+    q = np.repeat(np.arange(len(tri)), np.diff(ptr))
     return TriangleColumns(np.ascontiguousarray(tri, dtype=np.int64), ptr, j.astype(np.int64),
                            np.ascontiguousarray(d[j, q]))
 
