@@ -201,11 +201,9 @@ def _marginal_information(normal: NormalMatrices, n_shape: int, prior_share: flo
 
 
 def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
-    """The standard error of the shared shape (its units ``cols``) from the joint normal
-    equations of all views at their final fits (``finals``: each with its Fitter's free
-    parameters): ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each view's :func:`_marginal_information`
-    (prior weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
-    parameters fitted."""
+    """The standard error ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))`` of the shared shape (its units ``cols``),
+    ``M_i`` each final fit's :func:`_marginal_information` (``finals``: with its Fitter's free
+    parameters), σ̂² the landmark residuals' sum of squares over their degrees of freedom."""
     k = len(cols)
     info, rss, dof = np.zeros((k, k)), 0.0, -k
     for start, free in finals:

@@ -31,12 +31,9 @@ __all__ = [
 class FitSetup:
     """What a fit needs that depends only on the model, the scheme and the method (made once per
     Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
-    parameters estimated together (``block_local``: as positions in ``free``, all estimated ones),
-    the scheme's pairs after the contour treatment (``contour_mode``), the jaw ``outline_edges``,
-    whether the pairs span 3D, and the precomputation of the kernels (keyword-only: the moved
-    triangles and their :class:`~candidefit.fit.kernels.TriangleColumns`, the contour candidates,
-    ``basis[:, :, free]``, each basis's nonzero columns, the shape ridge's ``d_j²`` and the
-    ``(cols, ptr)`` of the blocks by ``(nc, block)``, made on first use).
+    parameters estimated together (``block_local``: as positions in ``free``), the scheme's pairs
+    after the contour treatment, the jaw ``outline_edges``, and the kernels' precomputation
+    (keyword-only fields).
     """
 
     model: CandideModel

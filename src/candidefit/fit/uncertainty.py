@@ -95,9 +95,7 @@ def raw_variances(pb: Problem, normal: NormalMatrices | None) -> np.ndarray:
 
 def _inverse_parts(H: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, float] | None:
     """``diag(H⁻¹)`` and ``tr(H⁻¹·JᵀJ)`` of a symmetric positive semi-definite ``H`` by a
-    Jacobi-scaled Cholesky ``RᵀR`` (``H⁻¹ = D⁻¹R⁻¹R⁻ᵀD⁻¹``), floored at ``1e-12`` of the unit diagonal
-    (a direction the data and the prior leave free gets a variance of ~1e12 times its scale, so its
-    units come out undetermined); None if not finite."""
+    Jacobi-scaled Cholesky ``RᵀR``, floored at ``1e-12`` of the unit diagonal; None if not finite."""
     d = np.sqrt(np.diag(H))
     if not (np.isfinite(H).all() and (d > 0).all()):
         return None
