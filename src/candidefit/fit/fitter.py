@@ -186,9 +186,8 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
     """
     if not scale_invariant:
         return float(lambda_t)
-    n = len(f)
-    c = f - np.add.reduce(f, axis=0) / n  # f.mean(axis=0), the same digits, without np.mean's overhead
-    rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / n
+    c = checks.centred_points(f)
+    rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / len(f)
     return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
 
 
