@@ -99,11 +99,6 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     return solver, corr, dynamic
 
 
-def _state(solver: _Solver, corr: _Corr, camera, p, history, it, converged, lam) -> FitState:
-    X = corr.points_and_basis(solver.setup, p)[0]
-    return FitState(camera, p, X, corr, history, it, converged, lam)
-
-
 def joint(pb: Problem) -> FitState:
     """Ahlberg & Forchheimer (Eq. 8): camera and every parameter jointly (damped Gauss–Newton),
     then again with the shape fixed; each stage until the cost decreases by less than
@@ -121,7 +116,8 @@ def joint(pb: Problem) -> FitState:
             history.append(cost)
             if not ok or prev - cost <= tol * max(prev, 1e-300):
                 break
-    return _state(solver, corr, solver.camera, solver.p, history, it, True, solver.lam)
+    X = corr.points_and_basis(setup, solver.p)[0]
+    return FitState(solver.camera, solver.p, X, corr, history, it, True, solver.lam)
 
 
 def alternating(pb: Problem) -> FitState:
@@ -137,7 +133,7 @@ def alternating(pb: Problem) -> FitState:
         floor = solver.lam * min(pb.lambda_floor / pb.options.lambda_t, 1.0)  # scaled like λ_t
         best, it, converged, lam_used = _continuation(pb, solver, (corr, dynamic, history), best, it, floor)
     _, camera, p, corr = best
-    return _state(solver, corr, camera, p, history, it, converged, lam_used)
+    return FitState(camera, p, corr.points_and_basis(pb.setup, p)[0], corr, history, it, converged, lam_used)
 
 
 def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
