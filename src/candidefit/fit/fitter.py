@@ -186,9 +186,8 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
     """
     if not scale_invariant:
         return float(lambda_t)
-    n = len(f)
-    c = f - np.add.reduce(f, axis=0) / n  # f.mean(axis=0), the same digits, without np.mean's overhead
-    rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / n
+    c = checks.centred_points(f)
+    rho2 = float(np.add.reduce(np.add.reduce(c * c, axis=1))) / len(f)
     return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
 
 
@@ -200,10 +199,8 @@ SETUP_CACHE_SIZE = 8
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                           fix_shape: bool, tied: bool = True) -> _Prepared:
     """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
-    (:class:`_Prepared`), cached for the :data:`SETUP_CACHE_SIZE` most recently used arguments
-    (keyed by content: model and scheme by ``fingerprint``, the frozen options by their fields;
-    all of it immutable, so a shared one fits as a fresh one); ``tied``: the units the scheme
-    cannot tell apart are held at 0, their motion fitted by their named unit (:mod:`candidefit.fit.ties`).
+    (:class:`_Prepared`), cached by content for the :data:`SETUP_CACHE_SIZE` most recently used
+    arguments; ``tied``: the units the scheme cannot tell apart held at 0 (:mod:`candidefit.fit.ties`).
     """
     excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
     return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
@@ -211,8 +208,8 @@ def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: 
 
 @functools.lru_cache(maxsize=1)
 def _thread_controller(n_modules: int):
-    """threadpoolctl's controller of this process's BLAS libraries (~20 ms to make), made again only
-    when ``n_modules`` (``len(sys.modules)``: a new BLAS comes with a new module) changed."""
+    """threadpoolctl's controller of this process's BLAS libraries, made again when ``n_modules``
+    (``len(sys.modules)``) changed."""
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()
@@ -253,11 +250,10 @@ class Fitter:
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
-        self._prepared: dict[bool, _Prepared] = {False: shared_precomputation(model, scheme, self.options, False,
-                                                                              not self.experiment.untied_units)}
-        self.method = self._prepared[False].setup.method
-        self.term = self._prepared[False].setup.prior.term(self.options.prior,
-                                                           hinge_weight=self.experiment.hinge_weight)
+        self._prepared: dict[bool, _Prepared] = {}
+        setup = self.setup()
+        self.method = setup.method
+        self.term = setup.prior.term(self.options.prior, hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
         self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
         self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters, by the points given
@@ -268,9 +264,7 @@ class Fitter:
         return state
 
     def _one_blas_thread(self):
-        """A context holding BLAS to one thread during a fit (the matrices are small; threads only
-        add overhead), setting back what it changed.
-        """
+        """A context holding BLAS to one thread during a fit, setting back what it changed."""
         return _OneThread(_thread_controller(len(sys.modules)).lib_controllers)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
@@ -293,10 +287,10 @@ class Fitter:
         """
         t_start = time.perf_counter()
         fitter = self._for_points(landmarks)
-        prep, posed = fitter._problem(landmarks, image_size, initial, fixed_shape)
+        prep, problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
-            outcome = fitter._solve(posed, t_start)
-        return prep.result(posed.problem.f, outcome.image_size, outcome)
+            outcome = fitter._solve(problem, t_start)
+        return prep.result(problem.f, outcome.image_size, outcome)
 
     def _for_points(self, landmarks) -> Fitter:
         """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
@@ -372,7 +366,7 @@ class Fitter:
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
         n_jobs = pool.jobs if pool is not None else jobs or 1
-        items = [_batch_item(item) for item in batch]
+        items = [item if isinstance(item, tuple) and len(item) == 2 else (item, None) for item in batch]
         size = chunk_size_for(len(items), n_jobs)
         chunks = [items[i:i + size] for i in range(0, len(items), size)]
         if pool is not None:
@@ -384,13 +378,13 @@ class Fitter:
             return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
 
     def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
-        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [packed])``
+        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [outcomes])``
         of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
-            for k, (packed,) in chunks:
-                for i, outcome in enumerate(_unpack_chunk(packed), start=k * size):
+            for k, (outcomes,) in chunks:
+                for i, outcome in enumerate(outcomes, start=k * size):
                     if isinstance(outcome, InputError):
                         bad[i] = outcome
                         continue
@@ -404,9 +398,8 @@ class Fitter:
         return results
 
     # the skeleton ---------------------------------------------------------------------------
-    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, _Posed]:
-        """Validate one fit's input and prepare its :class:`Problem` (what depends only on the
-        setup, e.g. whether its points suffice for the camera, is worked out once, in :class:`_Prepared`)."""
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
+        """Validate one fit's input and prepare its :class:`Problem`."""
         model, options = self.model, self.options
         image_size = _check_image_size(image_size)
         f_all = _check_landmarks(landmarks, self.scheme)
@@ -446,15 +439,14 @@ class Fitter:
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
             if self.experiment.lambda_s:
                 lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
-        return prep, _Posed(Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term,
-                                    lam_s, self.experiment.lambda_floor), rho)
+        return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
+                             self.experiment.lambda_floor, rho)
 
-    def _solve(self, posed: _Posed, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
+    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
         caller set them); ``checked=False``: without standard errors and plausibility checks (a fit
         whose result is not made); ``normal``: keep their normal equations (``_Outcome.normal``)."""
         numeric: list[str] = []
-        problem = posed.problem
         se = matrices = None
         with checks.numeric_warnings(numeric):
             state = self._run(problem)
@@ -465,27 +457,22 @@ class Fitter:
                 with_shape = self._with_shape_free(problem)
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
-        out = _outcome(problem, state, measured, numeric, t_start, posed.rho, checked)
+        out = _outcome(problem, state, measured, numeric, t_start, problem.rho, checked)
         return out._replace(standard_errors=se, normal=matrices if normal else None)
 
     def _with_shape_free(self, problem: Problem) -> Problem:
         """The problem whose normal equations give the standard errors: a held shape (tracking,
-        ``fit_person``'s refits) counted as estimated, so a unit that only a shape unit can trade
-        with stays as uncertain as the landmarks leave it."""
+        ``fit_person``'s refits) counted as estimated."""
         if np.any(problem.setup.free < problem.setup.n_shape):
             return problem
         return replace(problem, setup=self._prepared_for(False).setup)
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
-        """A fit of Eq. 10 that ended folded, refitted from the neutral expression (the start's
-        shape, no action, the camera estimated: a warm start from a folded frame stays folded), by
-        Eq. 9 alone when the fit was warm-started, then with the fold hinge added (``normals-hinge``,
-        each weight of :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free: Eq. 9 saturates on
-        a turned triangle (its gradient vanishes at 180°), so a sliver triangle (CANDIDE-3's 164,
-        173, 179 beside the outer eye corners) that a small lid or eyeball motion turned stays
-        turned. The refit with the fewest folded triangles is kept if it has fewer than the fit and
-        a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO` times the fit's, with its own cost
-        history (docs/estimator.md, "Folds")."""
+        """A fit of Eq. 10 that ended folded, refitted from the neutral expression and an estimated
+        camera (by Eq. 9 alone when it was warm-started, then with the fold hinge of each weight of
+        :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free; the refit with the fewest folds is
+        kept if it has fewer than the fit and a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO`
+        times the fit's (docs/estimator.md, "Folds")."""
         p0 = problem.p0.copy()
         p0[problem.setup.n_shape:] = 0.0
         warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
@@ -562,17 +549,9 @@ class _OneThread:
         return False
 
 
-class _Posed(NamedTuple):
-    """A validated fit: its :class:`Problem` and the feature points' RMS radius (for the checks)."""
-
-    problem: Problem
-    rho: float
-
-
 class _Outcome(NamedTuple):
-    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the
-    rest, names, subsets, the mesh's triangles, is the Fitter's). A fit_many worker sends these
-    back (a few arrays pickle in microseconds, a whole result in hundreds)."""
+    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the rest
+    is the Fitter's); what a fit_many worker sends back."""
 
     p: np.ndarray
     camera: Camera
@@ -604,14 +583,13 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
-def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float,
-             rho: float | None = None, plausible: bool = True) -> _Outcome:
+def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float, rho: float,
+             plausible: bool) -> _Outcome:
     """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
     (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit;
-    ``rho``: the feature points' RMS radius, if known; ``plausible``: with the plausibility checks)."""
+    ``rho``: the feature points' RMS radius; ``plausible``: with the plausibility checks)."""
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
-    rho = checks.rms_radius(pb.f) if rho is None else rho
     warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho)
     if plausible and not any(w.code == "non_finite" for w in warns):
         warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
@@ -621,9 +599,8 @@ def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_sta
 
 @dataclass(frozen=True, eq=False)
 class _Prepared:
-    """What every fit of one Fitter and setup shares, worked out once: the setup's checks of
-    the camera (enough points, not planar), the parameter names, ids and subsets of its results,
-    the method's name. :meth:`result` makes a :class:`FitResult` of an :class:`_Outcome`."""
+    """What every fit of one Fitter and setup shares, worked out once (the camera's checks of the
+    points, the results' names and subsets); :meth:`result` makes a :class:`FitResult`."""
 
     setup: FitSetup
     model: CandideModel
@@ -637,7 +614,7 @@ class _Prepared:
     lambda_c: float
     contour: str
     focal_length: float | None
-    parameter_fields: dict
+    unit_indices: dict
     options: FitOptions | None = None
 
     @classmethod
@@ -652,12 +629,8 @@ class _Prepared:
                   "estimated from them") if camera.needs_3d_points and not setup.spans_3d else None
         K = setup.basis.shape[2]
         ks = setup.n_shape
-        free_mask = np.zeros(K, dtype=bool)
-        free_mask[setup.free] = True
-        fields = dict(
-            shape_names=model.shape_unit_names, animation_names=model.animation_unit_names,
-            shape_ids=model.shape_unit_ids, animation_ids=model.animation_unit_ids,
-            model_fingerprint=model.fingerprint,
+        free_mask = np.isin(np.arange(K), setup.free)
+        indices = dict(
             estimated_shape=tuple(int(i) for i in setup.free if i < ks),
             estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
             non_estimable_shape=setup.shape_split.non_estimable,
@@ -667,19 +640,14 @@ class _Prepared:
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
         return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
                    options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, fields, options)
+                   options.focal_length, indices, options)
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
-        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2) that computed ``out``.
-
-        Parameters
-        ----------
-        f : ndarray (n, 2)
-            The feature points used (``landmarks[point_indices]``).
-        """
-        ks, p, mse = self.setup.n_shape, out.p, out.mse
-        parameters = FitParameters(p[:ks].copy(), p[ks:].copy(), **self.parameter_fields, se=out.standard_errors,
-                                   undetermined=self.undetermined(out.standard_errors))
+        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
+        that computed ``out``."""
+        ks, p, mse, se = self.setup.n_shape, out.p, out.mse, out.standard_errors
+        parameters = FitParameters.for_model(self.model, p[:ks].copy(), p[ks:].copy(), **self.unit_indices, se=se,
+                                             undetermined=self.undetermined(se))
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
@@ -705,19 +673,14 @@ class _Prepared:
         """The short ids of the units not determined for this face (:func:`candidefit.fit.uncertainty.undetermined`)."""
         if se is None:
             return ()
-        ids = self.parameter_fields["shape_ids"] + self.parameter_fields["animation_ids"]
+        ids = self.model.shape_unit_ids + self.model.animation_unit_ids
         return tuple(ids[i] for i in undetermined(se, self.ranges))
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:
-        """The head pose's points (``FitMesh.rigid_points``): the fitted face without expression,
-        ``v̄ + S·s`` (Eq. 1 with ``a = 0``), at each feature point, NaN on the contour points. The
-        action units and the jaw outline (which slides with the pose) are left out: they absorb
-        pose (docs/estimator.md, "Head pose")."""
-        st = self.setup
-        v = self.model.deform(s)
-        t = st.edge_t[:, None]
-        X = (1.0 - t) * v[st.vertex_indices] + t * v[st.edge_vertices]
-        X[st.contour] = np.nan
+        """The head pose's points (``FitMesh.rigid_points``): ``v̄ + S·s`` (Eq. 1 with ``a = 0``) at
+        each feature point, NaN on the contour points (docs/estimator.md, "Head pose")."""
+        X = self.setup.scheme.pair_points(self.model.deform(s))
+        X[self.setup.contour] = np.nan
         return X
 
 
@@ -726,28 +689,18 @@ class _Prepared:
 # ------------------------------------------------------------------------------------------
 
 def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
-    """The warm-up face of :meth:`Fitter.start_workers`: the model's mean face seen from the
-    front (150 px per model unit, centred in 640 x 480), NaN where a point has no vertex."""
+    """The warm-up face of :meth:`Fitter.start_workers`: the mean face seen from the front in 640 x 480."""
     f = np.full((scheme.n_points, 2), np.nan)
-    X = model.vertices[np.asarray(scheme.vertex_indices)]
-    f[np.asarray(scheme.point_indices)] = np.column_stack([320.0 + 150.0 * X[:, 0], 240.0 - 150.0 * X[:, 1]])
+    f[scheme.point_indices] = [320.0, 240.0] + 150.0 * model.vertices[scheme.vertex_indices, :2] * [1.0, -1.0]
     return f
 
 
 def _warm_up(fitter: Fitter) -> None:
-    """One fit of :func:`_warm_landmarks` (its result dropped; a face the scheme cannot fit
-    this way is skipped): loads the compiled kernels and touches the setup's memory."""
+    """One fit of :func:`_warm_landmarks` (a face the scheme cannot fit is skipped)."""
     try:
         fitter.fit(_warm_landmarks(fitter.scheme, fitter.model), image_size=(640, 480))
     except InputError:
         pass
-
-
-def _batch_item(item) -> tuple:
-    """``(landmarks, image_size)`` of a batch item: a ``(landmarks, image_size)`` tuple, or landmarks."""
-    if isinstance(item, tuple) and len(item) == 2:
-        return item
-    return item, None
 
 
 def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
@@ -758,43 +711,11 @@ def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
     t_start = time.perf_counter()
     try:
         fitter = fitter._for_points(landmarks)
-        _, posed = fitter._problem(landmarks, image_size, None, None)
-        return fitter._solve(posed, t_start)
+        return fitter._solve(fitter._problem(landmarks, image_size, None, None)[1], t_start)
     except InputError as exc:
         return exc
 
 
-def _fit_chunk(fitter: Fitter, items: list) -> tuple:
-    """The :class:`_Outcome` of each of a chunk of fit_many items, packed for the way back:
-    the arrays of all (``p``, model points, projections) in one float array ``(n, W)`` and the
-    rest of each outcome (or its InputError) beside it; see :func:`_unpack_chunk`."""
-    outs = [_fit_outcome(fitter, item) for item in items]
-    ok = [o for o in outs if isinstance(o, _Outcome)]
-    shapes = {(o.p.shape, o.model_points.shape, o.projected.shape) for o in ok}
-    if len(shapes) != 1:  # nothing to pack (or arrays of different shapes): as they are
-        return None, outs
-    ((n_p,), x_shape, proj_shape), = shapes
-    rows = np.stack([np.concatenate([o.p, o.model_points.ravel(), o.projected.ravel()]) for o in ok])
-    none = np.empty(0)  # the arrays travel in rows
-    light = [o._replace(p=none, model_points=none, projected=none) if isinstance(o, _Outcome) else o
-             for o in outs]
-    return (rows, n_p, x_shape, proj_shape), light
-
-
-def _unpack_chunk(chunk: tuple) -> list:
-    """The outcomes (or InputErrors) of a chunk packed by :func:`_fit_chunk`, the arrays as
-    they were (each its own copy: the same values, bit for bit)."""
-    packed, light = chunk
-    if packed is None:
-        return light
-    rows, n_p, x_shape, proj_shape = packed
-    n_x = int(np.prod(x_shape))
-    out, k = [], 0
-    for o in light:
-        if isinstance(o, _Outcome):
-            row = rows[k]
-            k += 1
-            o = o._replace(p=row[:n_p].copy(), model_points=row[n_p:n_p + n_x].reshape(x_shape).copy(),
-                           projected=row[n_p + n_x:].reshape(proj_shape).copy())
-        out.append(o)
-    return out
+def _fit_chunk(fitter: Fitter, items: list) -> list:
+    """The :class:`_Outcome` (or InputError) of each of a chunk of fit_many items."""
+    return [_fit_outcome(fitter, item) for item in items]

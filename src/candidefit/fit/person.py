@@ -1,28 +1,7 @@
 """One person in many images: one shared shape ``s``, a camera and expression ``a_i`` per image
-(:meth:`candidefit.fit.fitter.Fitter.fit_person`).
-
-The joint problem is Eq. 10 summed over the images with one shape::
-
-    min  Σ_i ‖v′_i(s, a_i) − f_i‖² + λ_i·g(T̂(s, a_i))     over s and every camera_i, a_i
-
-solved approximately in three steps (one round of block-coordinate descent):
-
-1. each image is fitted alone (``Fitter.fit``: its scheme, the paper's prior and subsets;
-   without its result's standard errors and checks); a view whose fit fails (bad input,
-   non-finite, a large reprojection error, a degenerate camera) is left out of the shared shape,
-   with a warning naming it;
-2. the shape step (:func:`shape_step`): the cameras and expressions of step 1 held, one damped
-   Gauss–Newton problem in ``s`` over all views' landmark and prior residuals, from the mean of
-   their shapes (normal equations ``Σ JᵢᵀJᵢ δ = −Σ Jᵢᵀrᵢ``, each view's from the solver's
-   compiled kernel); each view's prior weight is ``λ_i/n``, so that the prior on the one shape
-   counts once, not once per image;
-3. each view fitted again with the shape held at ``s`` (as ``Fitter.fit(fixed_shape=s)``, warm
-   started from step 1, its input not validated again: pose and expression free); only these
-   final results are made (FitResult and head pose), once each.
-
-The standard error of ``s`` (:func:`shape_standard_error`) is from the joint normal equations
-of all views at the final fits (those of their own standard errors), each view's camera and
-expression profiled out (their Schur complement), not conditional on them.
+(:meth:`candidefit.fit.fitter.Fitter.fit_person`): Eq. 10 summed over the images with one shape,
+by one round of block-coordinate descent (each view alone, the shape step :func:`shape_step`,
+each view again with the shape held; docs/research/identity.md, "How the shape is estimated").
 """
 
 from __future__ import annotations
@@ -112,16 +91,13 @@ def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter | Input
     once); the InputError of a scheme that is not one."""
     from candidefit.fit.fitter import Fitter
 
-    made: dict = {}
-    for v in views:
-        if v.scheme is not None and v.scheme is not fitter.scheme and v.scheme != fitter.scheme \
-                and v.scheme not in made:
-            try:
-                made[v.scheme] = Fitter(fitter.model, v.scheme, fitter.options)
-            except InputError as exc:
-                made[v.scheme] = exc
-    return [fitter if v.scheme is None or v.scheme is fitter.scheme or v.scheme == fitter.scheme
-            else made[v.scheme] for v in views]
+    made: dict = {None: fitter, fitter.scheme: fitter}
+    for scheme in dict.fromkeys(v.scheme for v in views if v.scheme not in made):  # each other scheme once
+        try:
+            made[scheme] = Fitter(fitter.model, scheme, fitter.options)
+        except InputError as exc:
+            made[scheme] = exc
+    return [made[v.scheme] for v in views]
 
 
 @functools.lru_cache(maxsize=16)
@@ -138,7 +114,7 @@ class _ViewTerms:
 
     def __init__(self, fitter: Fitter, start: _Start, cols: np.ndarray, prior_share: float = 1.0):
         setup = fitter.setup()
-        self.f, self.camera, self.p, self.cols = start.posed.problem.f, start.outcome.camera, start.p.copy(), cols
+        self.f, self.camera, self.p, self.cols = start.problem.f, start.outcome.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
         if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
             _update_contour(corr, setup, self.camera, self.p, self.f)
@@ -148,8 +124,7 @@ class _ViewTerms:
         self.rows = (np.argsort(~nz, axis=1, kind="stable").astype(np.int64), nz.sum(axis=1).astype(np.int64))
         self.prior, self.term = setup.prior, fitter.term
         self.lam = start.outcome.lambda_used * prior_share if setup.method.prior else 0.0
-        pc = _prior_columns(setup, tuple(int(c) for c in cols))
-        self.prior_args = (pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, *self.term.weights)
+        self.prior_args = self.term.arrays(_prior_columns(setup, tuple(int(c) for c in cols)))
 
     def _state(self, s: np.ndarray) -> tuple:
         p = self.p.copy()
@@ -192,7 +167,7 @@ def shape_step(terms: list[_ViewTerms], s: np.ndarray, steps: int = 2) -> np.nda
             H_new, g_new, c_new = _summed(terms, s + delta)
             return (s + delta, H_new, g_new, c_new) if math.isfinite(c_new) and c_new < cost else None
 
-        state, mu, _ = damped_step(solve, trial, mu, _TRIES)
+        state, mu = damped_step(solve, trial, mu, _TRIES)
         if state is None:
             break
         s, H, g, new = state
@@ -226,11 +201,9 @@ def _marginal_information(normal: NormalMatrices, n_shape: int, prior_share: flo
 
 
 def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarray, ks: int) -> np.ndarray:
-    """The standard error of the shared shape (its units ``cols``) from the joint normal
-    equations of all views at their final fits (``finals``: each with its Fitter's free
-    parameters): ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))``, ``M_i`` each view's :func:`_marginal_information`
-    (prior weight ``λ_i/n``), σ̂² the landmark residuals' sum of squares over their count less the
-    parameters fitted."""
+    """The standard error ``sqrt(diag(σ̂²·(Σ_i M_i)⁻¹))`` of the shared shape (its units ``cols``),
+    ``M_i`` each final fit's :func:`_marginal_information` (``finals``: with its Fitter's free
+    parameters), σ̂² the landmark residuals' sum of squares over their degrees of freedom."""
     k = len(cols)
     info, rss, dof = np.zeros((k, k)), 0.0, -k
     for start, free in finals:
@@ -249,7 +222,7 @@ class _Start(NamedTuple):
     """A view's fit as the alternation uses it (the solver's outcome, its result not yet made):
     the validated problem and what the solver found."""
 
-    posed: Any
+    problem: Any
     outcome: Any
 
     @property
@@ -257,20 +230,20 @@ class _Start(NamedTuple):
         return self.outcome.p
 
 
-def _solve(fitter: Fitter, posed, checked: bool = True) -> _Start:
+def _solve(fitter: Fitter, problem, checked: bool = True) -> _Start:
     """One fit of a validated problem as ``Fitter.fit`` runs it, without making its result;
     ``checked``: with what its result needs (standard errors, their normal equations, checks)."""
-    return _Start(posed, fitter._solve(posed, time.perf_counter(), checked, normal=checked))
+    return _Start(problem, fitter._solve(problem, time.perf_counter(), checked, normal=checked))
 
 
 def _checked(fitter: Fitter, start: _Start) -> _Start:
     """``start``, solved again if it was not checked."""
-    return start if start.outcome.standard_errors is not None else _solve(fitter, start.posed)
+    return start if start.outcome.standard_errors is not None else _solve(fitter, start.problem)
 
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
     """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(fixed_shape).result(start.posed.problem.f, start.outcome.image_size, start.outcome)
+    return fitter._prepared_for(fixed_shape).result(start.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
@@ -280,8 +253,7 @@ def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     p0 = start.p.copy()
     p0[~prep.free_mask] = 0.0
     p0[:len(shape)] = shape
-    problem = replace(start.posed.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera)
-    return _solve(fitter, start.posed._replace(problem=problem))
+    return _solve(fitter, replace(start.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera))
 
 
 def _bad_reason(start: _Start) -> str | None:
@@ -303,12 +275,12 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
             if isinstance(fitter, InputError):
                 raise fitter
             fitter = fitters[k] = fitter._for_points(view.landmarks)
-            posed = fitter._problem(view.landmarks, view.image_size, None, None)[1]
+            problem = fitter._problem(view.landmarks, view.image_size, None, None)[1]
         except InputError as exc:
             starts.append(None)
             left_out[k] = f"bad input: {exc}"
             continue
-        start = _solve(fitter, posed, checked=len(views) == 1)
+        start = _solve(fitter, problem, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:

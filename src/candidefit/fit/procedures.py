@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 
 from candidefit import geometry as cams
-from candidefit.fit import camera_step
+from candidefit.fit.camera_step import initial_camera
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
-from candidefit.fit.options import LAMBDA_RELAX_DEFAULT, CameraKind, FitOptions, Procedure
+from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
 from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver
@@ -28,7 +28,6 @@ __all__ = [
     "PROCEDURES",
     "UNFOLD_PATIENCE",
     "LAMBDA_RELAX_FACTOR",
-    "initial_camera",
 ]
 
 #: Outer iterations a fit with the prior may go on past the tolerance while triangles are
@@ -36,7 +35,7 @@ __all__ = [
 UNFOLD_PATIENCE = 20
 #: λ_t continuation: the factor the prior weight is divided by each time a fit has converged
 #: fold-free (until Experiment.lambda_floor).
-LAMBDA_RELAX_FACTOR = LAMBDA_RELAX_DEFAULT
+LAMBDA_RELAX_FACTOR = 3.0
 #: Relative tolerance of the joint procedure's stages (at most ``FitOptions.tol``).
 JOINT_TOL = 1e-6
 
@@ -45,8 +44,9 @@ JOINT_TOL = 1e-6
 class Problem:
     """One fit, validated and prepared: the feature points ``f`` with model vertices, the camera
     ``kind``, the start parameters ``p0`` and a warm start's ``camera0`` (None: estimated), the prior
-    weight used ``lambda_t`` (0 without prior) and term, and the research settings' effective
-    ``lambda_s`` and ``lambda_floor`` (:class:`~candidefit.fit.options.Experiment`).
+    weight used ``lambda_t`` (0 without prior) and term, the research settings' effective
+    ``lambda_s`` and ``lambda_floor`` (:class:`~candidefit.fit.options.Experiment`) and the feature
+    points' RMS radius ``rho`` (for the checks).
     """
 
     setup: FitSetup
@@ -60,6 +60,7 @@ class Problem:
     term: PriorTerm
     lambda_s: float = 0.0
     lambda_floor: float | None = None
+    rho: float = math.nan
 
 
 @dataclass
@@ -79,12 +80,6 @@ class FitState:
     lambda_used: float
 
 
-def initial_camera(kind: CameraKind, X: np.ndarray, f: np.ndarray, options: FitOptions, image_size):
-    """The start camera of kind ``kind`` for model points X (n, 3) and image points f (n, 2)
-    (:func:`candidefit.fit.camera_step.initial_camera`)."""
-    return camera_step.initial_camera(kind, X, f, options.focal_length, options.principal_point, image_size)
-
-
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     """The solver at the start: correspondences at the scheme's vertices (the dynamic contour
     matched to the start camera), the start camera; with ``rematch`` the solver re-matches the
@@ -94,18 +89,14 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     p = pb.p0.copy()
     camera = pb.camera0
     if camera is None:
-        camera = initial_camera(pb.kind, corr.points_and_basis(setup, p)[0], f, pb.options, pb.image_size)
+        camera = initial_camera(pb.kind, corr.points_and_basis(setup, p)[0], f, pb.options.focal_length,
+                                pb.options.principal_point, pb.image_size)
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
     solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, lambda_s=pb.lambda_s,
                      contour=rematch and dynamic)
     return solver, corr, dynamic
-
-
-def _state(solver: _Solver, corr: _Corr, camera, p, history, it, converged, lam) -> FitState:
-    X = corr.points_and_basis(solver.setup, p)[0]
-    return FitState(camera, p, X, corr, history, it, converged, lam)
 
 
 def joint(pb: Problem) -> FitState:
@@ -125,7 +116,8 @@ def joint(pb: Problem) -> FitState:
             history.append(cost)
             if not ok or prev - cost <= tol * max(prev, 1e-300):
                 break
-    return _state(solver, corr, solver.camera, solver.p, history, it, True, solver.lam)
+    X = corr.points_and_basis(setup, solver.p)[0]
+    return FitState(solver.camera, solver.p, X, corr, history, it, True, solver.lam)
 
 
 def alternating(pb: Problem) -> FitState:
@@ -141,15 +133,14 @@ def alternating(pb: Problem) -> FitState:
         floor = solver.lam * min(pb.lambda_floor / pb.options.lambda_t, 1.0)  # scaled like λ_t
         best, it, converged, lam_used = _continuation(pb, solver, (corr, dynamic, history), best, it, floor)
     _, camera, p, corr = best
-    return _state(solver, corr, camera, p, history, it, converged, lam_used)
+    return FitState(camera, p, corr.points_and_basis(pb.setup, p)[0], corr, history, it, converged, lam_used)
 
 
 def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
            patience: int) -> tuple[tuple, int, bool]:
-    """Outer iterations ``its`` at one prior weight, until the cost decreases by less than ``tol``
-    (relative) -- unless triangles are still folded: then up to ``patience`` more iterations
-    while the cost falls and the folds do not grow. Returns the best state ``(cost, camera, p,
-    correspondences)`` (with the dynamic contour the cost is not monotone), the last iteration
+    """Outer iterations ``its`` at one prior weight until the cost decreases by less than ``tol``
+    (relative; while triangles are folded, up to ``patience`` more as long as the cost falls and the
+    folds do not grow). Returns the best ``(cost, camera, p, correspondences)``, the last iteration
     and whether the level converged."""
     best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
     folds_at_tol, it = None, its.start - 1
@@ -176,10 +167,9 @@ def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: lis
 
 def _continuation(pb: Problem, solver: _Solver, run: tuple, best: tuple, it: int,
                   floor: float) -> tuple[tuple, int, bool, float]:
-    """The λ_t continuation (``Experiment.lambda_floor``): while the converged fit is fold-free,
-    divide the weight by :data:`LAMBDA_RELAX_FACTOR` (down to ``floor``) and go on from the best
-    state; a fold ends it at the last fold-free state. ``run``: the correspondences, whether the
-    contour is dynamic, the cost history. Returns ``(best, it, converged, lambda used)``."""
+    """The λ_t continuation (``Experiment.lambda_floor``): while the converged fit is fold-free, divide
+    the weight by :data:`LAMBDA_RELAX_FACTOR` (down to ``floor``) and go on; a fold ends it at the last
+    fold-free state. ``run``: ``(correspondences, dynamic, history)``. Returns ``(best, it, converged, λ)``."""
     corr, dynamic, history = run
     its = range(it + 1, pb.options.max_iterations + 1)
     fold_free, lam_used, converged = None, solver.lam, True
@@ -209,9 +199,8 @@ def linear(pb: Problem) -> FitState:
     vi = setup.vertex_indices
     ks = setup.n_shape
     corr = _Corr(vi.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
-    t = setup.edge_t[:, None]
-    V = (1.0 - t) * setup.model.vertices[vi] + t * setup.model.vertices[setup.edge_vertices]  # (n, 3)
-    B = (1.0 - t[:, :, None]) * setup.basis[vi] + t[:, :, None] * setup.basis[setup.edge_vertices]  # (n, 3, K)
+    V = setup.scheme.pair_points(setup.model.vertices)  # (n, 3)
+    B = setup.scheme.pair_rows(setup.model.basis).reshape(len(vi), 3, -1)  # (n, 3, K)
     # normalise the image points to the model's frame: y up, centred, same RMS spread
     g = np.array([1.0, -1.0])
     fc = f.mean(axis=0)
@@ -258,12 +247,8 @@ def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):
     :func:`~candidefit.geometry.gauss_newton.refine_camera` (rule :data:`WEAK_REFINE`).
     """
     cam = start if start is not None else cams.estimate_weak_perspective(X, f)
-    flat, ptr = block_columns([np.arange(0)], cam.n_params)
-
-    def solve(H: np.ndarray, g: np.ndarray, mu: float) -> np.ndarray:
-        return block_gauss_seidel(H, g, flat, ptr, mu)
-
-    return refine_camera(cam, X, f, WEAK_REFINE, solve=solve)
+    flat, ptr = block_columns([np.arange(0)], cam.n_params)  # the camera's columns, one block
+    return refine_camera(cam, X, f, WEAK_REFINE, solve=lambda H, g, mu: block_gauss_seidel(H, g, flat, ptr, mu))
 
 
 #: The procedure of each ``Method.procedure``.

@@ -1,19 +1,12 @@
-"""The result of a fit, in groups, and its JSON form.
-
-A :class:`FitResult` holds the fitted ``camera`` and the groups :class:`FitParameters` (``s``,
-``a`` of Eq. 1, by unit name or short id: ``result.parameters["AUV11"]``), :class:`FitDiagnostics`
-(errors, ``e_flip``, ``g(T̂)``, how the fit went), :class:`FitMesh` (``v̂``, the feature points and
-their fitted model points), the head ``pose`` (a :class:`~candidefit.fit.camera_step.FitPose`,
-None when there is none: the ``no_head_pose`` warning says why) and ``warnings`` (codes in
-:data:`candidefit.fit.checks.WARNING_CODES`). A result that is not :attr:`FitResult.finite`
-must not be used.
+"""The result of a fit (:class:`FitResult`: the camera, :class:`FitParameters`,
+:class:`FitDiagnostics`, :class:`FitMesh`, the head pose, the warnings), its meshes and its JSON form.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -22,7 +15,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.camera_step import FitPose
-from candidefit.fit.checks import WARNING_CODES, FitWarning, finite_values
+from candidefit.fit.checks import FitWarning, finite_values
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, camera_from_dict
 from candidefit.geometry.rotations import R_FRONTAL
@@ -32,7 +25,7 @@ from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
 
 __all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitPose", "FitWarning", "MESH_FRAMES",
-           "to_jsonable"]
+           "check_same_model", "to_jsonable"]
 
 #: The frames of the mesh files: y up (default; OpenGL's and glTF's axes), OpenCV's camera.
 MESH_FRAMES = ("y-up", "camera")
@@ -72,7 +65,7 @@ class FitParameters:
     @classmethod
     def for_model(cls, model: CandideModel, s: Any, a: Any, **indices: Any) -> FitParameters:
         """The parameters ``s``, ``a`` of ``model`` (names and ids taken from it); ``indices``:
-        the ``estimated_*``, ``non_estimable_*`` and ``*_subsets`` fields."""
+        the other fields (``estimated_*``, ``non_estimable_*``, ``*_subsets``, ``se``, ``undetermined``)."""
         return cls(np.asarray(s, dtype=float), np.asarray(a, dtype=float), model.shape_unit_names,
                    model.animation_unit_names, model.shape_unit_ids, model.animation_unit_ids, **indices,
                    model_fingerprint=model.fingerprint)
@@ -305,13 +298,8 @@ class FitResult:
                           "non_estimable_animation": names(p.animation_names, p.non_estimable_animation)},
             "subsets": {"shape": [names(p.shape_names, U) for U in p.shape_subsets],
                         "animation": [names(p.animation_names, U) for U in p.animation_subsets]},
-            "e_flip": int(g.e_flip), "e_flipw": float(g.e_flipw), "mse_px2": float(g.mse_px2),
-            "reprojection_rmse_px": float(g.reprojection_rmse_px), "prior": float(g.prior),
-            "landmark_indices": m.landmark_indices, "landmarks": m.landmarks,
-            "projected_landmarks": m.projected_landmarks, "cost_history": list(g.cost_history),
-            "iterations": int(g.iterations), "converged": bool(g.converged), "time_s": float(g.time_s),
-            "lambda_t": float(g.lambda_t), "lambda_t_effective": float(g.lambda_t_effective),
-            "lambda_c": float(g.lambda_c), "contour": g.contour, "finite": self.finite,
+            **asdict(g), "landmark_indices": m.landmark_indices, "landmarks": m.landmarks,
+            "projected_landmarks": m.projected_landmarks, "finite": self.finite,
             "warnings": [str(w) for w in self.warnings], "warning_codes": [w.code for w in self.warnings],
             # additions for from_dict
             "model_points": m.model_points, "image_size": None if self.image_size is None else list(self.image_size),
@@ -373,6 +361,11 @@ def _float(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
+#: How the JSON values of :class:`FitDiagnostics` are read (the others by :func:`_float`).
+_DIAGNOSTIC_TYPES: dict[str, Any] = {"e_flip": int, "iterations": int, "converged": bool, "contour": str,
+                                     "cost_history": lambda v: tuple(_float(c) for c in v)}
+
+
 def _by_name(values: Mapping, names: tuple[str, ...], what: str) -> np.ndarray:
     if tuple(values) != tuple(names):
         raise InputError(f"the result's {what} units are not the model's ({len(values)} given, the model has "
@@ -380,21 +373,39 @@ def _by_name(values: Mapping, names: tuple[str, ...], what: str) -> np.ndarray:
     return _floats(list(values.values()), (len(names),), what)
 
 
-def _warnings(strings: list) -> tuple[FitWarning, ...]:
-    out = []
-    for s in strings:
-        code, _, message = str(s).partition(": ")
-        if code not in WARNING_CODES:
-            raise InputError(f"unknown warning code {code!r} in warnings", param="d")
-        out.append(FitWarning(code, message))
-    return tuple(out)
+def check_same_model(result: FitResult | Mapping, model: CandideModel, what: str = "a result",
+                     path: str | Path | None = None) -> None:
+    """InputError (``param='model'``, naming ``path``) unless ``result`` (a FitResult, or a face of
+    its JSON form) is a fit of ``model``: its ``model_fingerprint`` (if known) is the model's and its
+    shape and animation units are the model's, in order; ``what`` starts the message.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> check_same_model({"model_fingerprint": "0" * 64}, load_model())
+    Traceback (most recent call last):
+    ...
+    candidefit.errors.InputError: a result of another model (fingerprint 000000000000, the model's is ...)
+    """
+    if isinstance(result, FitResult):
+        p = result.parameters
+        result = {"model_fingerprint": p.model_fingerprint, "shape": dict.fromkeys(p.shape_names),
+                  "animation": dict.fromkeys(p.animation_names)}
+    fp, own = result.get("model_fingerprint"), model.fingerprint[:12]
+    if fp is not None and fp != model.fingerprint:
+        raise InputError(f"{what} of another model (fingerprint {str(fp)[:12]}, the model's is {own})", path,
+                         param="model")
+    for key, names in (("shape", model.shape_unit_names), ("animation", model.animation_unit_names)):
+        units = result.get(key, {})
+        if not isinstance(units, Mapping):
+            raise InputError(f"not a candidefit result: {key!r} is not an object of unit values", path, param="d")
+        if key in result and tuple(units) != tuple(names):
+            missing = [n for n in names if n not in units]
+            it = f"lacks the {key} unit {missing[0]!r}" if missing else f"has other {key} units"
+            raise InputError(f"{what} of another model: it {it} ({len(units)} {key} units, the model "
+                             f"(fingerprint {own}) has {len(names)})", path, param="model")
 
 
 def _parameters(d: Mapping, model: CandideModel) -> FitParameters:
-    fp = d.get("model_fingerprint")
-    if fp is not None and fp != model.fingerprint:
-        raise InputError(f"the result's model_fingerprint {str(fp)[:12]}... is not the model's "
-                         f"({model.fingerprint[:12]}...): pass the model it was fitted with", param="model")
+    check_same_model(d, model, "the result")
     idx_s, idx_a = model.shape_unit_index, model.animation_unit_index
     est, sub, se = d["estimable"], d["subsets"], d.get("standard_errors")
     if se is not None:
@@ -426,13 +437,8 @@ def _unit_id(unit: str, model: CandideModel) -> str:
 
 def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> FitResult:
     parameters = _parameters(d, model)
-    diagnostics = FitDiagnostics(
-        mse_px2=_float(d["mse_px2"]), reprojection_rmse_px=_float(d["reprojection_rmse_px"]),
-        e_flip=int(d["e_flip"]), e_flipw=_float(d["e_flipw"]), prior=_float(d["prior"]),
-        cost_history=tuple(_float(c) for c in d["cost_history"]), iterations=int(d["iterations"]),
-        converged=bool(d["converged"]), time_s=_float(d["time_s"]), lambda_t=_float(d["lambda_t"]),
-        lambda_t_effective=_float(d["lambda_t_effective"]), lambda_c=_float(d["lambda_c"]),
-        contour=str(d["contour"]))
+    diagnostics = FitDiagnostics(**{f.name: _DIAGNOSTIC_TYPES.get(f.name, _float)(d[f.name])
+                                    for f in fields(FitDiagnostics)})
     landmarks = _floats(d["landmarks"], None, "landmarks").reshape(-1, 2)
     n = len(landmarks)
     points = d.get("model_points")
@@ -443,7 +449,8 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
         landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
     size, focal, options, pose = d.get("image_size"), d.get("focal_length"), d.get("options"), d["pose"]
     result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
-                 pose=None if pose is None else FitPose.from_dict(pose), warnings=_warnings(d["warnings"]),
+                 pose=None if pose is None else FitPose.from_dict(pose),
+                 warnings=tuple(FitWarning(*str(w).partition(": ")[::2]) for w in d["warnings"]),
                  image_size=None if size is None else (int(size[0]), int(size[1])),
                  focal_length=None if focal is None else float(focal),
                  options=None if options is None else FitOptions.from_dict(options))

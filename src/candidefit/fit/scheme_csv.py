@@ -124,15 +124,15 @@ def _scheme_row(cells: list[str], cols, n_vertices: int, used: set, path: Path,
     return p, c, (v, *_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
 
 
-def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkScheme:
+def read_scheme_csv(path, model=None) -> LandmarkScheme:
     """Read a scheme from a CSV file with header ``point,vertex[,contour][,edge_vertex,edge_t][,name]``
     (or ``ibug68_index_0based,candide3_vertex``; :func:`write_scheme_csv` writes it).
 
     ``#`` lines and blank lines are skipped; ``contour`` is 0/1 (true/false, yes/no);
     ``edge_vertex`` and ``edge_t`` (both or neither) put a pair at ``(1 − t)·v[vertex] +
     t·v[edge_vertex]``; an empty ``vertex`` is a point without a vertex. ``model`` (default: the
-    default model) checks the vertices; ``n_points`` defaults to ``max(point) + 1`` (68 for the
-    ``ibug68_...`` header). The scheme is named after the file's stem.
+    default model) checks the vertices; the scheme has ``max(point) + 1`` points (68 for the
+    ``ibug68_...`` header) and is named after the file's stem.
 
     Raises
     ------
@@ -172,10 +172,7 @@ def read_scheme_csv(path, model=None, n_points: int | None = None) -> LandmarkSc
         raise InputError("scheme file has a header but no pairs", path)
     top = max(seen)
     ibug = header[cols.point] == "ibug68_index_0based"
-    if n_points is None:
-        n_points = 68 if ibug and top < 68 else top + 1
-    elif top >= n_points:
-        raise InputError(f"point {top} out of range for {n_points} points", path, seen[top])
+    n_points = 68 if ibug and top < 68 else top + 1
     point_names: tuple[str, ...] | None = None
     if cols.name is not None:
         point_names = tuple(names.get(k, "") for k in range(n_points))
@@ -193,18 +190,15 @@ def scheme_csv_text(scheme: LandmarkScheme) -> str:
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
     w.writerow(["point", "vertex", "contour", _EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL])
-    names = scheme.point_names
-
-    def name(p: int) -> str:
-        return "" if names is None else names[p]
+    names = scheme.point_names or ("",) * scheme.n_points
 
     for p, v, c, v2, t in zip(scheme.point_indices.tolist(), scheme.vertex_indices.tolist(), scheme.contour.tolist(),
                               scheme.edge_vertices.tolist(), scheme.edge_t.tolist(), strict=True):
-        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", name(p)])
+        w.writerow([p, v, int(c), v2 if t else "", repr(float(t)) if t else "", names[p]])
     paired = set(scheme.point_indices.tolist())
     for p in range(scheme.n_points):
         if p not in paired:
-            w.writerow([p, "", 0, "", "", name(p)])
+            w.writerow([p, "", 0, "", "", names[p]])
     return out.getvalue()
 
 

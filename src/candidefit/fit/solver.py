@@ -14,7 +14,6 @@ from candidefit.errors import InputError
 from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
     Contour,
-    PriorArrays,
     VertexBasis,
     interpolate_rows,
     linearized_step,
@@ -60,10 +59,7 @@ class _Solver:
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
         self.last_cost = float("nan")
-        pc = setup.prior_columns
-        w, w_h, cos0 = self.term.weights
-        #: the prior as the kernels take it: the triangles' sparsity and the term
-        self._prior_args = tuple(PriorArrays(pc.tri, pc.ptr, pc.cols, pc.de, self.term.n_bar, w, w_h, cos0))
+        self._prior_args = self.term.arrays(setup.prior_columns)  # the prior as the kernels take it
         #: the shape ridge's weights ρ_j = λ_s·d_j² per free parameter and the values it pulls to
         #: (None: no ridge)
         self.ridge: tuple[np.ndarray, np.ndarray] | None = None
@@ -71,9 +67,8 @@ class _Solver:
             self.ridge = (float(lambda_s) * setup.shape_ridge_weights, np.zeros(setup.free.size))
         #: the ridge as the fused kernel takes it (empty arrays: none)
         self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
-        idx, _, _, _, v_bar_o, basis_o = setup.contour_candidates
+        idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
         #: the dynamic contour (:meth:`rematch_contour`) as the kernels take it, or None
-        _, ov, E, allowed, _, _ = setup.contour_candidates
         self.contour = (tuple(Contour(np.ascontiguousarray(self.f[idx]), E, allowed, ov, idx))
                         if contour and idx.size else None)
         #: the outline the trial steps compute (none without the dynamic contour)
@@ -134,15 +129,11 @@ class _Solver:
         if self.has_fixed:
             self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
 
-    def fixed_offset(self, i0, i1, t) -> np.ndarray | float:
-        """Displacement of correspondence points by the parameters that are not estimated
-        (held at their start values, e.g. a fixed shape): an (n, 3) array, or 0.0 when every
-        parameter is estimated or held at zero."""
-        if not self.has_fixed:
-            return 0.0
-        pf = self.p_fixed
+    def fixed_offset(self, i0, i1, t) -> np.ndarray:
+        """Displacement (n, 3) of correspondence points by the parameters that are not estimated
+        (held at their start values, e.g. a fixed shape; used when :attr:`has_fixed`)."""
         b = self.setup.basis
-        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ pf
+        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
@@ -152,10 +143,6 @@ class _Solver:
         """The landmark term of Eq. 10, ``Σ‖P(X_i) − f_i‖²`` (by default the current camera and points)."""
         d = (camera or self.camera).project(self.X if X is None else X) - self.f
         return float(np.vdot(d, d))
-
-    def prior_value(self, e1=None, e2=None) -> float:
-        """The prior ``g`` (the chosen :class:`~candidefit.fit.prior.PriorTerm`) over all triangles."""
-        return self.term.value(self.e1 if e1 is None else e1, self.e2 if e2 is None else e2)
 
     def cost(self) -> float:
         """Eq. 10 at the current state (with the shape ridge, if any)."""
@@ -203,7 +190,7 @@ class _Solver:
                 return None
             return c_new, cam_new, X_new, dp, e1n, e2n, g_new, r_new, o_new
 
-        state, self.mu, _ = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
+        state, self.mu = damped_step(solve, trial, self.mu, _MAX_TRIES, _MU_MIN)
         if state is None:
             return False
         self.last_cost, self.camera, self.X, dp, self.e1, self.e2, self.g_value, self.r_value, o_new = state

@@ -1,13 +1,8 @@
-"""Standard errors of the fitted units from the Gauss–Newton covariance of Eq. 10 at the solution.
-
-``v_j = σ̂²·(H⁻¹)_jj`` with ``H = JᵀJ + λ_t·J_gᵀJ_g (+ ridge)`` the joint normal equations of the
-camera and every estimated unit at the final state (the alternation estimates the subsets in
-turn, but its fixed point is a stationary point of the joint cost) and ``σ̂² = ‖r‖² / (2n −
-tr(H⁻¹JᵀJ))`` the landmarks' noise; the standard error is ``√(a_j·v_j + b_j²)``, ``(a_j, b_j)``
-calibrated per unit on synthetic faces for the scheme and method (:data:`SE_CALIBRATION`; the
-prior's bias does not shrink with the noise: docs/research/uncertainty.md), ``(1, 0)`` where
-none is. A unit whose standard error exceeds its typical range (:func:`typical_ranges`) is not
-determined by these landmarks for this face.
+"""Standard errors of the fitted units from the Gauss–Newton covariance of Eq. 10 at the solution:
+``√(a_j·v_j + b_j²)``, ``v_j = σ̂²·(H⁻¹)_jj`` of the joint normal equations of the camera and every
+estimated unit, ``(a_j, b_j)`` calibrated per unit (:data:`SE_CALIBRATION`, ``(1, 0)`` where none
+is; docs/research/uncertainty.md). A unit whose standard error exceeds its typical range
+(:func:`typical_ranges`) is not determined by these landmarks for this face.
 """
 
 from __future__ import annotations
@@ -19,7 +14,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from scipy.linalg import lapack
 
-from candidefit.fit.kernels import PriorArrays, normal_equations
+from candidefit.fit.kernels import normal_equations
 from candidefit.fit.se_calibration import SE_CALIBRATION
 from candidefit.model.candide import CandideModel
 
@@ -100,9 +95,7 @@ def raw_variances(pb: Problem, normal: NormalMatrices | None) -> np.ndarray:
 
 def _inverse_parts(H: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, float] | None:
     """``diag(H⁻¹)`` and ``tr(H⁻¹·JᵀJ)`` of a symmetric positive semi-definite ``H`` by a
-    Jacobi-scaled Cholesky ``RᵀR`` (``H⁻¹ = D⁻¹R⁻¹R⁻ᵀD⁻¹``), floored at ``1e-12`` of the unit diagonal
-    (a direction the data and the prior leave free gets a variance of ~1e12 times its scale, so its
-    units come out undetermined); None if not finite."""
+    Jacobi-scaled Cholesky ``RᵀR``, floored at ``1e-12`` of the unit diagonal; None if not finite."""
     d = np.sqrt(np.diag(H))
     if not (np.isfinite(H).all() and (d > 0).all()):
         return None
@@ -125,13 +118,10 @@ def _prior_hessian(pb: Problem, state: FitState, nc: int) -> np.ndarray:
     lam = state.lambda_used if pb.setup.method.prior else 0.0
     if not lam:
         return np.zeros((N, N))
-    setup, term = pb.setup, pb.term
-    pc = setup.prior_columns
-    prior = PriorArrays(pc.tri, pc.ptr, pc.cols, pc.de, term.n_bar, *term.weights)
-    e1, e2 = setup.prior.edges(state.p)
+    e1, e2 = pb.setup.prior.edges(state.p)
     none = np.zeros((0, 2)), np.zeros((0, 2, 3)), np.zeros((0, 2, nc))
     pts = np.zeros((0, 3)), np.zeros((0, 3, N - nc)), np.zeros((0, N - nc), dtype=np.int64), np.zeros(0, np.int64)
-    return normal_equations(none, pts, np.zeros((0, 2)), nc, lam, e1, e2, tuple(prior))[0]
+    return normal_equations(none, pts, np.zeros((0, 2)), nc, lam, e1, e2, pb.term.arrays(pb.setup.prior_columns))[0]
 
 
 def typical_ranges(model: CandideModel) -> np.ndarray:
