@@ -142,3 +142,20 @@ def test_evaluate_semantics_refuses_a_file_as_output_before_running(tmp_path, ca
     assert main(["evaluate", "--data", "semantics", "-o", str(target)]) == 2
     err = capsys.readouterr().err
     assert err.strip().endswith("output folder is a file") and "Traceback" not in err
+
+
+@pytest.mark.parametrize("faces", [0, -5, True, 2.0])
+def test_muct_semantics_refuses_a_face_count_below_one(model, faces):
+    with pytest.raises(Exception) as info:  # InputError, before any fit (-5 would drop the last five)
+        muct_semantics(model, faces=faces)
+    assert (type(info.value).__name__, info.value.param) == ("InputError", "faces")
+    assert str(info.value) == f"faces must be a whole number >= 1, got {faces!r}"
+
+
+@pytest.mark.parametrize("faces", ["0", "-5"])
+def test_evaluate_semantics_refuses_faces_below_one_with_exit_2(faces, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["evaluate", "semantics", "--faces", faces, "-o", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not out.exists()
+    assert captured.err == f"candidefit: error: --faces must be a whole number >= 1, got {faces}\n"

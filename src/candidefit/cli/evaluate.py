@@ -255,8 +255,9 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
 def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the first N MUCT faces."),
               output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """The units against their landmark correlates on MUCT and the videos, and the blinks."""
-    from candidefit.evaluation.semantics import run_semantics, semantics_table, write_semantics
+    from candidefit.evaluation.semantics import check_faces, run_semantics, semantics_table, write_semantics
 
+    check_faces(faces)
     m = _prepare(output, model, plots=False)[0]
     _run("evaluate semantics", lambda bar: run_semantics(m, faces, warn=warning_line), write_semantics, output,
          json_out, lambda s: s, lambda s: typer.echo(semantics_table(s), nl=False), progress=False)

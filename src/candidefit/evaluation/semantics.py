@@ -271,12 +271,21 @@ def _fit_figures(results: list[FitResult]) -> dict:
             "fold_free_pct": 100.0 * float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
 
 
+def check_faces(faces: int | None) -> None:
+    """InputError unless ``faces`` is None or a whole number >= 1 (``[:-5]`` would drop the last five)."""
+    from candidefit.errors import InputError
+
+    if faces is not None and (isinstance(faces, bool) or not isinstance(faces, (int, np.integer)) or faces < 1):
+        raise InputError(f"faces must be a whole number >= 1, got {faces!r}", param="faces")
+
+
 def muct_semantics(model: CandideModel, faces: int | None = None,
                    progress: Callable[[int, int | None], None] | None = None, muct=None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
     images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``)."""
     from candidefit.evaluation.muct_data import read_muct
 
+    check_faces(faces)
     scheme = get_scheme("muct68", model)
     data = read_muct(muct, scheme, warn=lambda line: None)
     chosen = data.faces[:faces] if faces is not None else data.faces
