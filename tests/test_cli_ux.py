@@ -576,15 +576,15 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
 
 def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch, tmp_path, capsys):
     """``evaluate semantics`` goes through evaluate's shared _prepare/_run: the table on stdout, with
-    ``-o`` report.md and results.json and one ``wrote 2 files`` line, ``--json`` one object, no progress bar."""
+    ``-o`` report.md and results.json and one ``wrote 2 files`` line, ``--json`` one object, a progress bar."""
     import json
 
     from candidefit.evaluation import semantics
 
     seen = {}
 
-    def fake_run(model, faces, warn=None):
-        seen["faces"] = faces
+    def fake_run(model, faces, warn=None, progress=None):
+        seen["faces"], seen["bar"] = faces, type(progress).__name__
         return {"faces": faces}
 
     monkeypatch.setattr(semantics, "run_semantics", fake_run)
@@ -592,7 +592,7 @@ def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch
     out = tmp_path / "out"
     assert main(["evaluate", "semantics", "--faces", "3", "-o", str(out)]) == 0
     captured = capsys.readouterr()
-    assert seen["faces"] == 3 and captured.out == "| table of 3 |\n"
+    assert seen == {"faces": 3, "bar": "ProgressBar"} and captured.out == "| table of 3 |\n"
     assert captured.err.strip() == f"wrote 2 files to {out}"
     assert (out / "report.md").read_text().endswith("| table of 3 |\n")
     assert json.loads((out / "results.json").read_text()) == {"faces": 3}

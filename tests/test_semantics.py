@@ -159,3 +159,16 @@ def test_evaluate_semantics_refuses_faces_below_one_with_exit_2(faces, tmp_path,
     captured = capsys.readouterr()
     assert captured.out == "" and not out.exists()
     assert captured.err == f"candidefit: error: --faces must be a whole number >= 1, got {faces}\n"
+
+
+def test_run_semantics_reports_one_count_of_fits_then_frames(model):
+    """``evaluate semantics`` draws a bar: the MUCT fits (two per face), then every frame tracked, on one total."""
+    pytest.importorskip("dlib")
+    from candidefit.evaluation.semantics import run_semantics
+
+    calls: list = []
+    out = run_semantics(model, faces=3, clips=("single_face",), detectors=("dlib",),
+                        progress=lambda done, total: calls.append((done, total)))
+    assert out["muct"]["faces"] == 3 and {t for _, t in calls} == {2 * 3 + 72}  # single_face: 72 frames
+    assert calls[0] == (0, 78) and calls[-1] == (78, 78)
+    assert all(a[0] <= b[0] for a, b in zip(calls, calls[1:]))

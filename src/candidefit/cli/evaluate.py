@@ -103,15 +103,15 @@ def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool
     return load_model(model), capped_to_cpus(jobs, "--jobs")
 
 
-def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show, progress: bool = True) -> None:
-    """The run of every data set: ``run(bar)`` under a progress bar (a silent one without ``progress``),
+def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show) -> None:
+    """The run of every data set: ``run(bar)`` under a progress bar,
     ``write(result, output, command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``,
     or with ``--json`` the one JSON object ``summary(result)``."""
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
 
     note_cold_kernels()
-    bar = ProgressBar(label, eta=True, transient=True, enabled=progress)
+    bar = ProgressBar(label, eta=True, transient=True)
     bar(0, None)  # drawn from the start
     with bar:
         result = run(bar)
@@ -259,8 +259,8 @@ def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the f
 
     check_faces(faces)
     m = _prepare(output, model, plots=False)[0]
-    _run("evaluate semantics", lambda bar: run_semantics(m, faces, warn=warning_line), write_semantics, output,
-         json_out, lambda s: s, lambda s: typer.echo(semantics_table(s), nl=False), progress=False)
+    _run("evaluate semantics", lambda bar: run_semantics(m, faces, warn=warning_line, progress=bar), write_semantics,
+         output, json_out, lambda s: s, lambda s: typer.echo(semantics_table(s), nl=False))
 
 
 def _print_aflw(summary: dict) -> None:

@@ -301,7 +301,7 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
     return out
 
 
-def _clip_rows(clip: str, detector: str, model: CandideModel, **fit_kwargs) -> list:
+def _clip_rows(clip: str, detector: str, model: CandideModel, progress=None, **fit_kwargs) -> list:
     """``(landmarks, result)`` of every frame of ``clip`` tracked with ``detector`` (None: no face)."""
     from candidefit.photo.detectors import make_detector
     from candidefit.photo.tracking import TrackOptions, track_video
@@ -310,7 +310,7 @@ def _clip_rows(clip: str, detector: str, model: CandideModel, **fit_kwargs) -> l
     rows: list = []
     with tempfile.TemporaryDirectory() as tmp:
         track_video(shared_dir() / "videos" / f"{clip}.mp4", make_detector(detector, tracking=True), tmp,
-                    model=model, track=TrackOptions(write_video=False), **fit_kwargs,
+                    model=model, track=TrackOptions(write_video=False), progress=progress, **fit_kwargs,
                     on_frame=lambda i, face: rows.append(None if face is None else (face.landmarks, face.result)))
     return rows
 
@@ -395,16 +395,21 @@ def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
 
 def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
                     detectors: Sequence[str] = ("dlib", "mediapipe"),
-                    warn: Callable[[str], None] | None = None) -> dict:
-    """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning, left out)."""
+                    warn: Callable[[str], None] | None = None,
+                    progress: Callable[[int, int | None], None] | None = None) -> dict:
+    """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning,
+    left out); ``progress(frames, None)``: the frames tracked so far, of every clip."""
     from candidefit.errors import InputError
     from candidefit.photo.detectors import detector_scheme
 
     out: dict = {}
+    done = 0
     for det in detectors:
         for clip in clips:
             try:
-                rows = _clip_rows(clip, det, model)
+                rows = _clip_rows(clip, det, model, None if progress is None else
+                                  lambda k, _n, at=done: progress(at + k, None))
+                done += len(rows)
             except InputError as exc:
                 if warn is not None:
                     warn(f"{clip} with {det} left out: {exc}")
@@ -436,10 +441,21 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
     import time
 
     from candidefit.fit.ties import unit_ties
+    from candidefit.photo.imaging import count_video_frames
+    from candidefit.util.paths import shared_dir
 
     t0 = time.perf_counter()
-    muct = muct_semantics(model, faces, progress)
-    videos = video_semantics(model, clips, detectors, warn)
+    frames = len(detectors) * sum(count_video_frames(shared_dir() / "videos" / f"{c}.mp4") for c in clips) \
+        if progress is not None else 0
+    fits = [0]  # one count on the bar: the MUCT fits, then the frames tracked
+
+    def muct_step(k: int, n: int | None) -> None:
+        fits[0] = n or 0
+        progress(k, fits[0] + frames)  # type: ignore[misc]
+
+    muct = muct_semantics(model, faces, None if progress is None else muct_step)
+    videos = video_semantics(model, clips, detectors, warn, None if progress is None else
+                             lambda k, _n: progress(fits[0] + k, fits[0] + frames))
     sets = {"muct": muct["reported"], **{k: v["units"] for k, v in videos.items()}}
     ties = {}
     for name in ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478"):
