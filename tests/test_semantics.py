@@ -171,4 +171,4 @@ def test_run_semantics_reports_one_count_of_fits_then_frames(model):
                         progress=lambda done, total: calls.append((done, total)))
     assert out["muct"]["faces"] == 3 and {t for _, t in calls} == {2 * 3 + 72}  # single_face: 72 frames
     assert calls[0] == (0, 78) and calls[-1] == (78, 78)
-    assert all(a[0] <= b[0] for a, b in zip(calls, calls[1:]))
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls)
