@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
-from candidefit.model.candide import fingerprint_of
+from candidefit.model.candide import CandideModel, fingerprint_of
 
 __all__ = [
     "LandmarkScheme",
@@ -482,6 +482,8 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
     >>> scheme.n_points, scheme.n_pairs, scheme.without_contour().n_pairs
     (68, 50, 41)
     """
+    if model is not None and not isinstance(model, CandideModel):
+        raise InputError(f"model must be a CandideModel, got {type(model).__name__}", param="model")
     scheme = _scheme_by_name(name_or_path, model)
     if model is not None:
         check_scheme_vertices(scheme, model)

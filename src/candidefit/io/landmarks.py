@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -234,6 +235,11 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     >>> read_landmarks(p).tolist()
     [[1.0, 2.0], [3.0, 4.0]]
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"path must be a file path, got {path!r}", param="path")
+    if n_points is not None and (isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer))
+                                 or n_points < 1):
+        raise InputError(f"n_points must be a whole number >= 1, got {n_points!r}", param="n_points")
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in _READERS:

@@ -231,7 +231,7 @@ def deform(model: CandideModel, s=None, a=None) -> np.ndarray:
     for x, k, what in ((s, model.n_shape_units, "s"), (a, model.n_animation_units, "a")):
         x = np.zeros(k) if x is None else np.asarray(x, dtype=np.float64)
         if x.shape[-1] != k or x.ndim > 2:
-            raise ValueError(f"{what} must have shape ({k},) or (B, {k}), got {x.shape}")
+            raise InputError(f"{what} must have shape ({k},) or (B, {k}), got {x.shape}", param=what)
         parts.append(x)
     # one product with [S A] (the fit's own v̂: the same digits as its solver's basis)
     if parts[0].ndim == parts[1].ndim == 1:  # the fit's case (per fit): no broadcasting

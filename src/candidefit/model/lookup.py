@@ -30,6 +30,8 @@ def _repo_shared_path() -> Path:
 def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
     """The places searched for the model, in order, as (how, path) pairs."""
     places = []
+    if path is not None and not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"path must be a file path, got {path!r}", param="path")
     if path is not None:
         places.append(("explicit path", Path(path)))
     env = os.environ.get(MODEL_ENV_VAR)

@@ -377,8 +377,6 @@ def write_wfm(model: CandideModel, path: str | Path) -> Path:
     """Write ``model`` as a ``.wfm`` file, atomically (temporary file, then rename).
 
     Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`)."""
-    from candidefit.util.atomic import atomic_write_text
+    from candidefit.util.atomic import write_file
 
-    path = Path(path)
-    atomic_write_text(path, format_wfm(model))
-    return path
+    return write_file(Path(path), format_wfm(model))  # a folder or a refused write: InputError naming path

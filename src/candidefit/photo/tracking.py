@@ -208,6 +208,9 @@ def track_video(
 
     model = model if model is not None else load_model()
     opts = merge_options(options, fit_kwargs)
+    if track is not None and not isinstance(track, TrackOptions):
+        raise InputError(f"track must be a TrackOptions, e.g. TrackOptions(max_frames=5), got {type(track).__name__}",
+                         param="track")
     track = (track if track is not None else TrackOptions()).checked()
     if progress is not None and not callable(progress):
         raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
