@@ -34,3 +34,31 @@ def test_bench_eos_without_the_surrey_model_names_the_folder(monkeypatch, tmp_pa
     monkeypatch.setattr(bench, "run_benchmark", lambda *a, **k: pytest.fail("timed without the model"))
     assert _run(capsys, ["bench", "--eos"]) == (
         2, "", f"candidefit: error: {tmp_path / 'eos-sfm'}: --eos: no Surrey Face Model here (sfm_shape_3448.bin)\n")
+
+
+@pytest.mark.parametrize("args", [["--scheme", "ibug68", "--landmarks", "muct68"],
+                                  ["--scheme", "ibug49", "--landmarks", "muct68"]])
+def test_subsets_refuses_a_scheme_and_its_old_name_that_differ(args, capsys):
+    """An explicit --scheme ibug68 (the default's value) used to lose silently to --landmarks."""
+    assert _run(capsys, ["subsets", *args]) == (2, "", "candidefit: error: --landmarks is the old name of --scheme: "
+                                                "give one\n")
+
+
+def test_subsets_takes_the_old_name_alone_or_agreeing(capsys):
+    for args in (["--landmarks", "muct68"], ["--scheme", "muct68", "--landmarks", "muct68"]):
+        code, out, _ = _run(capsys, ["subsets", *args])
+        assert code == 0 and out.startswith("scheme muct68: 47 feature points")
+
+
+def test_batch_group_subject_without_a_muct_table_is_refused(shared_dir, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from candidefit.batch.runner import run
+    from candidefit.batch.work import BatchConfig
+    from candidefit.errors import InputError
+
+    out = tmp_path / "out"
+    assert _run(capsys, ["batch", shared_dir / "images", "-o", out, "--group", "subject"]) == (
+        2, "", "candidefit: error: --group 'subject' groups a MUCT table's faces, and the inputs hold no MUCT table\n")
+    with pytest.raises(InputError) as info:
+        run(shared_dir / "images", out, BatchConfig(group="subject"))
+    assert info.value.param == "group" and not out.exists()

@@ -17,6 +17,7 @@ from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler
+from candidefit.batch.units import MuctChunk
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError
 from candidefit.fit.options import merge_options
@@ -417,6 +418,9 @@ def _planned(inputs, config, warn) -> list:
     passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
+    if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
+        raise InputError("group 'subject' groups a MUCT table's faces, and the inputs hold no MUCT table",
+                         param="group")
     if not any(u.fits for u in units):
         problems = [e for u in units for e in u.planned_errors] + notes
         raise InputError(problems[0] if len(problems) == 1 else

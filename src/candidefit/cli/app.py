@@ -81,6 +81,7 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
+    ctx: typer.Context,
     scheme: str = typer.Option("ibug68", "--scheme", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
     landmarks: str | None = typer.Option(None, "--landmarks", help="The old name of --scheme (kept).",
                                          show_default=False),
@@ -96,7 +97,8 @@ def subsets(
 
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
-    if landmarks is not None and scheme not in ("ibug68", landmarks):
+    default = ctx.get_parameter_source("scheme") is ctx.get_parameter_source("help")  # not given
+    if landmarks not in (None, scheme) and not default:
         raise InputError("--landmarks is the old name of --scheme: give one")
     chosen = check_scheme(scheme, m) if landmarks is None else check_scheme(landmarks, m, "--landmarks")
     a = split_parameters(m.A, chosen.vertex_indices, m.animation_unit_names, lc, not full, M_I=chosen.pair_rows(m.A))
