@@ -62,3 +62,14 @@ def test_batch_group_subject_without_a_muct_table_is_refused(shared_dir, tmp_pat
     with pytest.raises(InputError) as info:
         run(shared_dir / "images", out, BatchConfig(group="subject"))
     assert info.value.param == "group" and not out.exists()
+
+
+@pytest.mark.parametrize("command", [["demo"], ["evaluate", "real"]])
+def test_a_shared_variable_naming_no_folder_is_refused(command, monkeypatch, tmp_path, capsys):
+    """``CANDIDEFIT_SHARED=/nonexist candidefit demo`` used to fall back to ../shared/images silently."""
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path / "nonexist"))
+    out = tmp_path / "out"
+    assert _run(capsys, [*command, "-o", out]) == (
+        2, "", f"candidefit: error: {tmp_path / 'nonexist'}: CANDIDEFIT_SHARED names no folder: set it to the data "
+        "folder or unset it\n")
+    assert not out.exists()

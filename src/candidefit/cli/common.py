@@ -38,11 +38,15 @@ ALIASES = {"path": "model", "out": "output", "detector": "detector_name"}
 
 def env_shared(folder: str):
     """``$CANDIDEFIT_SHARED/FOLDER`` when that variable is set (the data folder ``demo`` and
-    ``evaluate real`` read by default), else None."""
+    ``evaluate real`` read by default), else None; InputError when it names no folder."""
     import os
     from pathlib import Path
 
+    from candidefit.errors import InputError
+
     root = os.environ.get("CANDIDEFIT_SHARED")
+    if root and not Path(root).is_dir():
+        raise InputError("CANDIDEFIT_SHARED names no folder: set it to the data folder or unset it", root)
     return Path(root) / folder if root else None
 
 
