@@ -467,6 +467,21 @@ def test_export_result_without_pose_is_in_model_coordinates(fits, tmp_path):
         good.export(tmp_path / "face.gltf")
 
 
+@pytest.mark.parametrize("name,file_type,message,param", [
+    ("x.xyz", None, "unknown mesh file type '.xyz'; use one of .obj, .ply, .glb, .off, .stl, .morph.glb", "path"),
+    ("x", None, "unknown mesh file type (no suffix); use one of .obj, .ply, .glb, .off, .stl, .morph.glb", "path"),
+    ("x.obj", "xyz", "unknown mesh file type '.xyz'; use one of .obj, .ply, .glb, .off, .stl, .morph.glb",
+     "file_type"),
+    ("", None, "is a folder; give a mesh file name (face.obj, face.morph.glb ...)", "path")])
+def test_export_names_its_formats_and_the_argument(fits, tmp_path, name, file_type, message, param):
+    """An unknown type lists every format export writes (.morph.glb too); a folder says so; nothing written."""
+    path = tmp_path / name if name else tmp_path
+    with pytest.raises(InputError) as info:
+        fits["projective"].export(path, file_type)
+    assert (str(info.value), info.value.param) == (f"{path}: {message}", param)
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("name", ["face.obj", "face.ply", "face.morph.glb"])
 def test_export_makes_the_folders_it_lacks_as_every_writer(fits, model, tmp_path, name):
     """``export("/nosuch/dir/face.obj")`` makes the folder, as ``write_pts``, ``TrackResult.to_gltf``

@@ -261,6 +261,13 @@ class FitResult:
         """
         if file_type == MORPH_GLB or (file_type is None and str(path).lower().endswith("." + MORPH_GLB)):
             return write_file(path, self._glb_bytes(model))
+        if Path(path).is_dir():
+            raise InputError(f"is a folder; give a mesh file name (face.obj, face.{MORPH_GLB} ...)", path, param="path")
+        try:
+            mesh_io.mesh_file_type(path, file_type)
+        except InputError as exc:  # the mesh formats and this method's own one
+            raise InputError(f"{exc.message}, .{MORPH_GLB}", path, param="path" if file_type is None else "file_type") \
+                from None
         v, t, uv = self._mesh_arrays(frame)
         return mesh_io.export_mesh(v, t, path, file_type, vertex_colors, uv)
 

@@ -149,7 +149,7 @@ def mesh_file_type(path: str | Path | None, file_type: str | None = None) -> str
         file_type = Path(path).suffix
     ft = file_type.lower().lstrip(".")
     if ft not in MESH_FILE_TYPES:
-        shown = f"'.{ft}'" if ft else "no suffix"
+        shown = f"'.{ft}'" if ft else "(no suffix)"
         hint = " (write .glb instead: a single file)" if ft == "gltf" else ""
         raise InputError(f"unknown mesh file type {shown}{hint}; use one of "
                          + ", ".join("." + t for t in MESH_FILE_TYPES), path)
