@@ -3,6 +3,7 @@ exit 2, no traceback, nothing run or written."""
 
 from __future__ import annotations
 
+import re
 import sys
 
 import pytest
@@ -73,3 +74,29 @@ def test_a_shared_variable_naming_no_folder_is_refused(command, monkeypatch, tmp
         2, "", f"candidefit: error: {tmp_path / 'nonexist'}: CANDIDEFIT_SHARED names no folder: set it to the data "
         "folder or unset it\n")
     assert not out.exists()
+
+
+def test_the_package_docstring_lists_the_layers_in_their_order():
+    import candidefit
+    from candidefit.devtools.layers import LAYERS
+
+    named = re.findall(r":mod:`~candidefit\.(\w+)", candidefit.__doc__ or "")
+    rank = {n: r for r, names in enumerate(LAYERS) for n in names}
+    assert [n for n in named if n != "errors"] == ["util", "model", "geometry", "io", "fit", "photo", "view",
+                                                   "evaluation", "batch", "cli"]
+    assert [rank[n] for n in named] == sorted(rank[n] for n in named)
+
+
+def test_formats_md_names_every_key_of_a_fits_outputs():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
+    start = text.index("`outputs`\n(")
+    listed = set(re.findall(r"`(\w+)`", text[start + 10:text.index(")", start + 10)]))
+    assert listed == {"name", "json", "overlay", "meshes", "mesh_frame", "gltf", "openface", "files"}
+
+
+def test_demo_images_help_names_the_variable_and_where_the_default_is(capsys):
+    code, out, _ = _run(capsys, ["demo", "--help"])
+    assert code == 0 and "$CANDIDEFIT_SHARED/images, else ../shared/images beside the checkout" in " ".join(
+        out.replace("│", " ").split())

@@ -6,9 +6,9 @@ and Forchheimer (2003).
 
 The public API is importable from here; the subpackages are the layers (each imports only
 those before it): :mod:`~candidefit.util` and :mod:`~candidefit.errors` (files, signals,
-workers), :mod:`~candidefit.model`, :mod:`~candidefit.geometry`, :mod:`~candidefit.fit`,
-:mod:`~candidefit.io`, :mod:`~candidefit.photo`, :mod:`~candidefit.evaluation.protocol`,
-:mod:`~candidefit.cli.app`. Names are imported on first use (PEP 562), so ``import candidefit``
+workers), :mod:`~candidefit.model`, :mod:`~candidefit.geometry`, :mod:`~candidefit.io`,
+:mod:`~candidefit.fit`, :mod:`~candidefit.photo`, :mod:`~candidefit.view`, :mod:`~candidefit.evaluation`,
+:mod:`~candidefit.batch`, :mod:`~candidefit.cli`. Names are imported on first use (PEP 562), so ``import candidefit``
 and the command line start fast.
 """
 

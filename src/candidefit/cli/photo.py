@@ -509,7 +509,8 @@ def find_demo_images() -> Path:
 def demo(
     output: Path = typer.Option(Path("candidefit-demo"), "-o", "--output", help="Folder of the overlays and JSON."),
     images_dir: Path | None = typer.Option(None, "--images", help="Folder of the demo photos (default "
-                                           "../shared/images)."),
+                                           "$CANDIDEFIT_SHARED/images, else ../shared/images beside the "
+                                           "checkout or the current folder)."),
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,
