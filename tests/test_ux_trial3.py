@@ -100,3 +100,11 @@ def test_demo_images_help_names_the_variable_and_where_the_default_is(capsys):
     code, out, _ = _run(capsys, ["demo", "--help"])
     assert code == 0 and "$CANDIDEFIT_SHARED/images, else ../shared/images beside the checkout" in " ".join(
         out.replace("│", " ").split())
+
+
+def test_fit_lambda_c_help_shows_the_default_that_subsets_shows(capsys):
+    from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+
+    _, out, _ = _run(capsys, ["fit", "--help"])
+    assert f"in (0, 1] (default {LAMBDA_C_DEFAULT:g})" in " ".join(out.replace("│", " ").split())
+    assert LAMBDA_C_DEFAULT == 0.3

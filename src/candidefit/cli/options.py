@@ -35,7 +35,7 @@ class Fitting:
     prior: Annotated[str | None, typer.Option(
         "--prior", help="Topology prior: normals (default), normals-hinge, area-normals or turn-hinge.")] = None
     lambda_c: Annotated[float | None, typer.Option(
-        "--lambda-c", help="Correlation threshold λ_c of the parameter subsets, in (0, 1].")] = None
+        "--lambda-c", help="Correlation threshold λ_c of the parameter subsets, in (0, 1] (default 0.3).")] = None
     camera: Annotated[str | None, typer.Option(
         "--camera", help="Camera: projective, pinhole or weak (default: the method's).")] = None
     focal_length: Annotated[float | None, typer.Option(
