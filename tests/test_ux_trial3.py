@@ -108,3 +108,29 @@ def test_fit_lambda_c_help_shows_the_default_that_subsets_shows(capsys):
     _, out, _ = _run(capsys, ["fit", "--help"])
     assert f"in (0, 1] (default {LAMBDA_C_DEFAULT:g})" in " ".join(out.replace("│", " ").split())
     assert LAMBDA_C_DEFAULT == 0.3
+
+
+def test_fit_on_a_video_says_it_is_one_and_what_reads_it(shared_dir, tmp_path, capsys):
+    from candidefit.errors import InputError
+    from candidefit.photo.imaging import read_image
+
+    video = shared_dir / "videos" / "single_face.mp4"
+    out = tmp_path / "out"
+    assert _run(capsys, ["fit", video, "-o", out]) == (
+        2, "", f"candidefit: error: {video}: a video, not a photo: track_video (candidefit track) reads videos\n")
+    assert not out.exists()
+    with pytest.raises(InputError, match="^.*: a video, not a photo: track_video"):
+        read_image(video)
+
+
+def test_track_identity_of_several_photos_says_how_many_and_asks_for_one(shared_dir, tmp_path, capsys):
+    """A ``fit --json`` of several photos is a candidefit fit JSON: say it holds N results."""
+    import json
+
+    multi = tmp_path / "multi.json"
+    multi.write_text(json.dumps({"images": [{"faces": []}, {"faces": []}]}))
+    out = tmp_path / "out"
+    assert _run(capsys, ["track", shared_dir / "videos" / "single_face.mp4", "--identity", multi, "-o", out]) == (
+        2, "", f"candidefit: error: {multi}: --identity: it holds the results of 2 photos; give one photo's "
+        "NAME.json (fit -o writes one per photo)\n")
+    assert not out.exists()

@@ -102,6 +102,9 @@ def _shape_file(path: Path, model):
     except (OSError, ValueError) as exc:  # not JSON
         raise InputError(f"--identity: cannot read a shape from it: {exc}", path) from None
     shape = (d.get("same_person") or {}).get("shape") if isinstance(d, dict) else None
+    if shape is None and isinstance(d, dict) and isinstance(d.get("images"), list):
+        raise InputError(f"--identity: it holds the results of {len(d['images'])} photos; give one photo's "
+                         "NAME.json (fit -o writes one per photo)", path)
     if shape is None and isinstance(d, dict):
         faces = d.get("faces") or [d]
         shape = faces[0].get("shape") if isinstance(faces[0], dict) else None

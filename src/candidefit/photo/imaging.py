@@ -184,6 +184,8 @@ def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) ->
     """
     cv2 = _cv2()
     max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
+    if is_video_name(path) and Path(path).is_file():  # by its name: a video may also be too large to read here
+        raise InputError("a video, not a photo: track_video (candidefit track) reads videos", path=path)
     data = read_regular_file(path, max_bytes, "image")
     if not data:
         raise InputError("image file is empty", path=path)
