@@ -789,7 +789,18 @@ def test_batch_md_example_and_column_count(in_process, table, shared_dir, tmp_pa
     assert {len(n) for n in names} == {9, 10}  # i000qa-fn, ir027re-mn
     assert {c: sum(n[-4] == c for n in names) for c in "abcde"} == dict.fromkeys("abcde", 1000)
     doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
-    assert 'df.groupby(df.item.str[-4])["yaw_deg"].median()' in doc and "193 columns as read" in doc
+    example = 'df[~df.item.str.startswith("ir")].groupby(df.item.str[-4])["yaw_deg"].median()'
+    assert example in doc and "193 columns as read" in doc
     assert _main(capsys, str(table[0]), "-o", str(tmp_path / "out"), "--no-progress")[0] == 0
     df = candidefit.batch.read(tmp_path / "out")
     assert len(df.columns) == 193 and sum(c.endswith("_se") for c in df.columns) == 79
+    # the mirrored copies (ir...) have the yaw negated: without the filter every camera's median is ~0
+    pairs = {f"{p}000q{c}-fn" for p in ("i", "ir") for c in "abcde"}
+    (tmp_path / "pairs.csv").write_text("\n".join([table[1][0]] + [ln for ln in table[1] if ln.split(",")[0] in pairs])
+                                        + "\n", encoding="utf-8")
+    assert _main(capsys, str(tmp_path / "pairs.csv"), "-o", str(tmp_path / "pairs"), "--no-progress")[0] == 0
+    df = candidefit.batch.read(tmp_path / "pairs")
+    plain = df[~df.item.str.startswith("ir")]
+    plain = plain.set_index(plain.item.str[-4])["yaw_deg"]
+    assert eval(example, {"df": df}).round(6).to_dict() == plain.round(6).to_dict() and plain["c"] > 10
+    assert df.groupby(df.item.str[-4])["yaw_deg"].median().abs().max() < 0.5
