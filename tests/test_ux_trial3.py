@@ -134,3 +134,19 @@ def test_track_identity_of_several_photos_says_how_many_and_asks_for_one(shared_
         2, "", f"candidefit: error: {multi}: --identity: it holds the results of 2 photos; give one photo's "
         "NAME.json (fit -o writes one per photo)\n")
     assert not out.exists()
+
+
+def test_view_warns_of_a_background_of_another_size(shared_dir, tmp_path, capsys):
+    """``view einstein.json --background onepx.png`` (1x1 under an 817x1024 fit) used to say nothing."""
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    photo = shared_dir / "images" / "einstein.jpg"
+    assert _run(capsys, ["fit", "--landmarks", shared_dir / "images" / "einstein.pts", "--image", photo,
+                         "-o", tmp_path / "fit"])[0] == 0
+    result = tmp_path / "fit" / "einstein.json"
+    cv2.imwrite(str(tmp_path / "onepx.png"), np.zeros((1, 1, 3), np.uint8))
+    assert _run(capsys, ["view", result, "--background", tmp_path / "onepx.png", "-o", tmp_path / "a.html"]) == (
+        0, f"wrote {tmp_path / 'a.html'} (1 frame(s), photo)\n", f"candidefit: warning: {result}: the background is "
+        "1x1 pixels, the fit's image 817x1024: the mesh does not line up with it\n")
+    assert _run(capsys, ["view", result, "--background", photo, "-o", tmp_path / "b.html"])[2] == ""  # its own size

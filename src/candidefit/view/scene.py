@@ -437,8 +437,11 @@ def _load_background(path: str | Path | None, notes: list[str], strict: bool,
 def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
     bg = _load_background(background, notes, strict)
     size = scene.image_size
-    if bg is not None and size is None:
-        size = (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    shown = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    if shown is not None and size is not None and max(abs(shown[0] - size[0]), abs(shown[1] - size[1])) > 1 / bg.scale:
+        notes.append(f"the background is {shown[0]}x{shown[1]} pixels, the fit's image {size[0]}x{size[1]}: "
+                     "the mesh does not line up with it")
+    size = size if size is not None else shown
     return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
