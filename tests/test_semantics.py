@@ -142,3 +142,33 @@ def test_evaluate_semantics_refuses_a_file_as_output_before_running(tmp_path, ca
     assert main(["evaluate", "--data", "semantics", "-o", str(target)]) == 2
     err = capsys.readouterr().err
     assert err.strip().endswith("output folder is a file") and "Traceback" not in err
+
+
+@pytest.mark.parametrize("faces", [0, -5, True, 2.0])
+def test_muct_semantics_refuses_a_face_count_below_one(model, faces):
+    with pytest.raises(Exception) as info:  # InputError, before any fit (-5 would drop the last five)
+        muct_semantics(model, faces=faces)
+    assert (type(info.value).__name__, info.value.param) == ("InputError", "faces")
+    assert str(info.value) == f"faces must be a whole number >= 1, got {faces!r}"
+
+
+@pytest.mark.parametrize("faces", ["0", "-5"])
+def test_evaluate_semantics_refuses_faces_below_one_with_exit_2(faces, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["evaluate", "semantics", "--faces", faces, "-o", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and not out.exists()
+    assert captured.err == f"candidefit: error: --faces must be a whole number >= 1, got {faces}\n"
+
+
+def test_run_semantics_reports_one_count_of_fits_then_frames(model):
+    """``evaluate semantics`` draws a bar: the MUCT fits (two per face), then every frame tracked, on one total."""
+    pytest.importorskip("dlib")
+    from candidefit.evaluation.semantics import run_semantics
+
+    calls: list = []
+    out = run_semantics(model, faces=3, clips=("single_face",), detectors=("dlib",),
+                        progress=lambda done, total: calls.append((done, total)))
+    assert out["muct"]["faces"] == 3 and {t for _, t in calls} == {2 * 3 + 72}  # single_face: 72 frames
+    assert calls[0] == (0, 78) and calls[-1] == (78, 78)
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls)
