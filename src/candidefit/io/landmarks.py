@@ -241,7 +241,7 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     if n_points is not None and (isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer))
                                  or n_points < 1):
         raise InputError(f"n_points must be a whole number >= 1, got {n_points!r}", param="n_points")
-    path = check_regular_file(path, None, "landmark")  # a folder or a missing file before its suffix
+    path = check_regular_file(Path(path), None, "landmark")  # a folder or a missing file before its suffix
     ext = path.suffix.lower()
     if ext not in _READERS:
         raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
