@@ -354,7 +354,7 @@ def test_parse_identity_refuses_a_fit_of_another_model(model, tmp_path):
     cases = [({"faces": [{"shape": shape, "model_fingerprint": other}]}, "fingerprint 0123456789ab"),
              ({"images": [{"faces": [{"model_fingerprint": other}]}], "same_person": {"shape": [0.1] * 14}},
               "fingerprint 0123456789ab"),
-             ({"shape": {**shape, "Extra unit": 0.0}, "model_fingerprint": None}, "its 15 shape units are not")]
+             ({"shape": {**shape, "Extra unit": 0.0}, "model_fingerprint": None}, "it has other shape units .15 shape")]
     for k, (doc, message) in enumerate(cases):
         path = tmp_path / f"other{k}.json"
         path.write_text(json.dumps(doc))

@@ -122,18 +122,15 @@ def _shape_file(path: Path, model):
 
 
 def _check_model(d: dict, shape, model, path: Path) -> None:
-    """Refuse a fit JSON ``d`` of another model, as ``view`` does: a face's ``model_fingerprint``
-    that is not the model's, or a ``shape`` by unit names that are not the model's."""
+    """Refuse a fit JSON ``d`` of another model, as ``view`` does (:func:`check_same_model`): a face's
+    ``model_fingerprint`` that is not the model's, or a ``shape`` by unit names that are not the model's."""
+    from candidefit.fit.result import check_same_model
+
     entries = d["images"] if isinstance(d.get("images"), list) else [d]
-    faces = [f for e in entries if isinstance(e, dict) for f in (e.get("faces") or [e]) if isinstance(f, dict)]
-    other = sorted({str(f["model_fingerprint"]) for f in faces if f.get("model_fingerprint") is not None}
-                   - {model.fingerprint})
-    if other:
-        raise InputError(f"--identity: a result of another model (fingerprint {other[0][:12]}, the model's is "
-                         f"{model.fingerprint[:12]})", path)
-    if isinstance(shape, dict) and tuple(shape) != tuple(model.shape_unit_names):
-        raise InputError(f"--identity: a result of another model: its {len(shape)} shape units are not the "
-                         f"model's {model.n_shape_units} (fingerprint {model.fingerprint[:12]})", path)
+    for face in [f for e in entries if isinstance(e, dict) for f in (e.get("faces") or [e]) if isinstance(f, dict)]:
+        check_same_model({"model_fingerprint": face.get("model_fingerprint")}, model, "--identity: a result", path)
+    if isinstance(shape, dict):
+        check_same_model({"shape": shape}, model, "--identity: a result", path)
 
 
 def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.fit.result import check_same_model
 from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotation_from_euler
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
@@ -89,24 +90,6 @@ def _finite(value: Any) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _model_check(path: Path, d: Mapping, model: CandideModel) -> None:
-    """Raise when the result ``d`` was not fitted with ``model``: a ``model_fingerprint`` it
-    carries differs from :attr:`CandideModel.fingerprint`, or its unit names are not the model's."""
-    fp = d.get("model_fingerprint")
-    if fp is not None and fp != model.fingerprint:
-        raise InputError(f"a result of another model (fingerprint {str(fp)[:12]}, the model's is "
-                         f"{model.fingerprint[:12]})", path)
-    for key, names in (("shape", model.shape_unit_names), ("animation", model.animation_unit_names)):
-        units = d[key]
-        if not isinstance(units, Mapping):
-            raise InputError(f"not a candidefit result: {key!r} is not an object of unit values", path)
-        if tuple(units) != tuple(names):
-            missing = [n for n in names if n not in units]
-            what = f"lacks the {key} unit {missing[0]!r}" if missing else f"has other {key} units"
-            raise InputError(f"a result of another model: it {what} ({len(units)} {key} units, the model "
-                             f"(fingerprint {model.fingerprint[:12]}) has {len(names)})", path)
-
-
 _RESULT_KEYS = ("camera", "shape", "animation", "e_flip", "reprojection_rmse_px")
 
 
@@ -151,7 +134,7 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     missing = [k for k in _RESULT_KEYS if not isinstance(d, Mapping) or k not in d]
     if missing:
         raise InputError(f"not a candidefit result: the face lacks {', '.join(repr(k) for k in missing)}", path)
-    _model_check(path, d, model)
+    check_same_model(d, model, "a result", path)
     try:
         result = FitResult.from_dict(d, model)
     except InputError as exc:
