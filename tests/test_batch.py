@@ -622,3 +622,37 @@ def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir):
     assert [u.n_items for u in keep_photo_chunks(units, old3)] == [3, 1]
     assert keep_photo_chunks(units, [{"key": "input=other/part-00000.parquet", "kind": "PhotoChunk",
                                       "items": 8}]) == units
+
+
+@pytest.mark.parametrize(("config", "param", "message"), [
+    (BatchConfig(min_score="x"), "min_score", "min_score must be a finite number, got 'x'"),
+    (BatchConfig(min_score=math.nan), "min_score", "min_score must be a finite number, got nan"),
+    (BatchConfig(max_pixels=-1), "max_pixels", "max_pixels must be a whole number >= 0 (0: no limit), got -1"),
+    (BatchConfig(max_pixels=2.5), "max_pixels", "max_pixels must be a whole number >= 0 (0: no limit), got 2.5"),
+])
+def test_bad_search_settings_refused_before_anything(dask_env, shared_dir, tmp_path, config, param, message):
+    """min_score / max_pixels are checked before the plan, the folder or a cluster: one InputError
+    naming the parameter, nothing made."""
+    with pytest.raises(InputError) as err:
+        batch.run([str(shared_dir / "images" / "obama.jpg")], tmp_path / "o", config, workers=1)
+    assert (err.value.message, err.value.param) == (message, param)
+    assert not (tmp_path / "o").exists()
+
+
+def test_hooks_must_be_batch_hooks(dask_env, shared_dir, tmp_path):
+    with pytest.raises(InputError) as err:
+        batch.run([str(shared_dir / "images" / "obama.jpg")], tmp_path / "o", hooks=print)  # type: ignore[arg-type]
+    assert err.value.param == "hooks"
+    assert err.value.message == ("hooks must be a BatchHooks, e.g. BatchHooks(progress=print), "
+                                 "got builtin_function_or_method")
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_min_score_nan_refused(dask_env, shared_dir, tmp_path, capsys):
+    from candidefit.cli.app import main
+
+    out = tmp_path / "o"
+    assert main(["batch", str(shared_dir / "images" / "obama.jpg"), "--min-score", "nan", "-o", str(out),
+                 "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["candidefit: error: --min-score must be a finite number, got nan"]
+    assert not out.exists()

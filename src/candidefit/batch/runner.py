@@ -290,9 +290,9 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     ``inputs``: photos, folders, videos, landmark files, MUCT-style tables; ``config``: the settings
     that shape the rows (``fit_kwargs`` override its options); ``scheduler``: a Dask scheduler's
     address, default a local cluster of ``workers`` processes; ``resume`` False removes the dataset
-    first; ``retry_failed`` refits the units with an error row. InputError for a bad option, a
-    folder of other settings (``param='out'``), an unreachable scheduler (``param='scheduler'``), or
-    the batch extra missing."""
+    first; ``retry_failed`` refits the units with an error row. InputError for a bad option or
+    ``hooks`` (not a :class:`BatchHooks`), a folder of other settings (``param='out'``), an
+    unreachable scheduler (``param='scheduler'``), or the batch extra missing."""
     import warnings
 
     from candidefit.model.lookup import load_model
@@ -303,6 +303,9 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     config = _checked(config if config is not None else BatchConfig(), workers, out, fit_kwargs)
+    if hooks is not None and not isinstance(hooks, BatchHooks):
+        raise InputError(f"hooks must be a BatchHooks, e.g. BatchHooks(progress=print), got {type(hooks).__name__}",
+                         param="hooks")
     hooks = hooks if hooks is not None else BatchHooks()
     warn = hooks.warn or (lambda msg: warnings.warn(msg, stacklevel=3))
     units = _planned(inputs, config, warn)  # nothing to fit: one error, before any folder or cluster
@@ -326,17 +329,31 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
 
 def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) -> BatchConfig:
     """``config`` with its options merged with ``fit_kwargs``, its values normalised and ``out``
-    set; InputError naming a count that is not a whole number >= 1."""
+    set; InputError naming a count that is not a whole number >= 1, a ``min_score`` that is not a finite
+    number or a ``max_pixels`` below 0."""
     for name, value in (("workers", workers), ("every", config.every), ("chunk_size", config.chunk_size),
                         ("video_chunk", config.video_chunk)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
+    if config.min_score is not None and not _finite(config.min_score):
+        raise InputError(f"min_score must be a finite number, got {config.min_score!r}", param="min_score")
+    if isinstance(config.max_pixels, bool) or not isinstance(config.max_pixels, int) or config.max_pixels < 0:
+        raise InputError(f"max_pixels must be a whole number >= 0 (0: no limit), got {config.max_pixels!r}",
+                         param="max_pixels")
     if config.group not in (None, "subject"):
         raise InputError(f"group must be 'subject', got {config.group!r}", param="group")
     size = config.image_size
     return replace(config, options=merge_options(config.options, fit_kwargs), detector=config.detector.validated(),
                    all_faces=bool(config.all_faces), image_size=None if size is None else (int(size[0]), int(size[1])),
                    overlays=bool(config.overlays), out=str(out))
+
+
+def _finite(value) -> bool:
+    """Whether ``value`` is a finite real number (not a bool)."""
+    import math
+    import numbers
+
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
