@@ -654,5 +654,6 @@ def test_cli_min_score_nan_refused(dask_env, shared_dir, tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["batch", str(shared_dir / "images" / "obama.jpg"), "--min-score", "nan", "-o", str(out),
                  "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip().splitlines() == ["candidefit: error: --min-score must be a finite number, got nan"]
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "candidefit: error: --min-score must be a finite number, got nan"]
     assert not out.exists()
