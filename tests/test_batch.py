@@ -625,7 +625,7 @@ def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir):
 
 
 @pytest.mark.parametrize(("config", "param", "message"), [
-    (BatchConfig(min_score="x"), "min_score", "min_score must be a finite number, got 'x'"),
+    (BatchConfig(min_score="x"), "min_score", "min_score must be a real number, got 'x'"),
     (BatchConfig(min_score=math.nan), "min_score", "min_score must be a finite number, got nan"),
     (BatchConfig(max_pixels=-1), "max_pixels", "max_pixels must be a whole number >= 0 (0: no limit), got -1"),
     (BatchConfig(max_pixels=2.5), "max_pixels", "max_pixels must be a whole number >= 0 (0: no limit), got 2.5"),

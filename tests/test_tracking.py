@@ -321,6 +321,40 @@ def test_progress_callback_counts_every_frame_without_rich(annotated_face, model
         track_video(clip, det, tmp_path / "bad", model=model, progress=True, track=TrackOptions(write_video=False))
     assert exc.value.param == "progress"
     assert not (tmp_path / "bad").exists()  # refused before anything is written
+    with pytest.raises(InputError) as exc:
+        track_video(clip, det, tmp_path / "bad", model=model, on_frame=3, track=TrackOptions(write_video=False))
+    assert (exc.value.param, exc.value.message) == ("on_frame", "on_frame must be a callable on_frame(index, face) "
+                                                                "or None, got 3")
+    assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize(("fields", "param", "message"), [
+    ({"min_score": "x"}, "min_score", "min_score must be a real number, got 'x'"),
+    ({"min_score": float("nan")}, "min_score", "min_score must be a finite number, got nan"),
+    ({"smooth": "x"}, "smooth", "smooth must be a real number, got 'x'"),
+    ({"manifest": [1]}, "manifest", "manifest must be a dict of str keys or None, got [1]"),
+    ({"name": "a/b"}, "name", "name must be a plain file name (no folder), got 'a/b'"),
+    ({"name": "../x"}, "name", "name must be a plain file name (no folder), got '../x'"),
+    ({"name": ""}, "name", "name must be a plain file name (no folder), got ''"),
+    ({"name": 7}, "name", "name must be a plain file name (no folder), got 7"),
+    ({"max_frames": 2.5}, "max_frames", "max_frames must be a whole number (None: every frame), got 2.5"),
+    ({"max_frames": 0}, "max_frames", "max_frames must be at least 1 (None: every frame), got 0"),
+    ({"settle_frames": 2.5}, "settle_frames", "settle_frames must be a whole number, got 2.5"),
+    ({"detect_every": "5"}, "detect_every", "detect_every must be a whole number, got '5'"),
+    ({"detect_every": True}, "detect_every", "detect_every must be a whole number, got True"),
+    ({"openface": "no"}, "openface", "openface must be True or False, got 'no'"),
+    ({"write_video": 1}, "write_video", "write_video must be True or False, got 1"),
+    ({"columns": [1]}, "columns", "columns must be long or short, got [1]"),
+])
+def test_track_options_checked_names_the_field(fields, param, message, tmp_path):
+    """Every field of TrackOptions is checked for its type and range before anything is made."""
+    with pytest.raises(InputError) as exc:
+        TrackOptions(**fields).checked()
+    assert (exc.value.param, exc.value.message) == (param, message)
+    with pytest.raises(InputError):
+        track_video(tmp_path / "v.avi", None, tmp_path / "o", track=TrackOptions(**fields))
+    assert not (tmp_path / "o").exists()
+    assert TrackOptions(name="clip 2", manifest={"k": 1}, max_frames=3, min_score=0).checked().name == "clip 2"
 
 
 def test_cli_frame_bar_draws_the_counts_on_stderr(capsys, monkeypatch):

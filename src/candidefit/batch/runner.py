@@ -20,7 +20,7 @@ from candidefit.batch.scheduler import check_scheduler
 from candidefit.batch.units import MuctChunk
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError
-from candidefit.fit.options import merge_options
+from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.paths import output_folder, shown_path
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
@@ -335,8 +335,8 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
                         ("video_chunk", config.video_chunk)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
-    if config.min_score is not None and not _finite(config.min_score):
-        raise InputError(f"min_score must be a finite number, got {config.min_score!r}", param="min_score")
+    if config.min_score is not None:
+        _real_option(config.min_score, "min_score")
     if isinstance(config.max_pixels, bool) or not isinstance(config.max_pixels, int) or config.max_pixels < 0:
         raise InputError(f"max_pixels must be a whole number >= 0 (0: no limit), got {config.max_pixels!r}",
                          param="max_pixels")
@@ -346,14 +346,6 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
     return replace(config, options=merge_options(config.options, fit_kwargs), detector=config.detector.validated(),
                    all_faces=bool(config.all_faces), image_size=None if size is None else (int(size[0]), int(size[1])),
                    overlays=bool(config.overlays), out=str(out))
-
-
-def _finite(value) -> bool:
-    """Whether ``value`` is a finite real number (not a bool)."""
-    import math
-    import numbers
-
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ writes the per-frame table, the overlay video and ``NAME_track.json`` as one out
 
 from __future__ import annotations
 
+import numbers
 import signal
 import time
 import warnings
@@ -16,7 +17,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
-from candidefit.fit.options import FitOptions, merge_options
+from candidefit.fit.options import FitOptions, _real_option, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
@@ -82,17 +83,39 @@ class TrackOptions:
     identity: Any = None
 
     def checked(self) -> TrackOptions:
-        """These options; InputError naming a bad ``columns``, ``smooth``, ``settle_frames`` or ``max_frames``."""
+        """These options; InputError naming the first field of a wrong type or out of range."""
+        for flag in ("share_shape", "warm_start", "write_video", "openface", "gltf"):
+            if not isinstance(getattr(self, flag), bool):
+                raise InputError(f"{flag} must be True or False, got {getattr(self, flag)!r}", param=flag)
+        for count, least, optional in (("settle_frames", 1, False), ("detect_every", 1, False),
+                                       ("max_frames", 1, True)):
+            value, none = getattr(self, count), " (None: every frame)" if optional else ""
+            if optional and value is None:
+                continue
+            if not _whole(value):
+                raise InputError(f"{count} must be a whole number{none}, got {value!r}", param=count)
+            if value < least:
+                raise InputError(f"{count} must be at least {least}{none}, got {value!r}", param=count)
         if self.columns not in TABLE_NAMINGS:
             raise InputError(f"columns must be {' or '.join(TABLE_NAMINGS)}, got {self.columns!r}", param="columns")
+        for number in ("smooth", "min_score"):
+            if getattr(self, number) is not None:
+                _real_option(getattr(self, number), number)
         if self.smooth is not None:
             ExponentialSmoother(self.smooth)  # its check, naming smooth
-        if self.settle_frames < 1:
-            raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise InputError(f"max_frames must be at least 1 (None: every frame), got {self.max_frames}",
-                             param="max_frames")
+        name = self.name
+        if name is not None and (not isinstance(name, str) or name in ("", ".", "..")
+                                 or any(c in name for c in "/\\\0")):
+            raise InputError(f"name must be a plain file name (no folder), got {name!r}", param="name")
+        if self.manifest is not None and not (isinstance(self.manifest, dict)
+                                              and all(isinstance(k, str) for k in self.manifest)):
+            raise InputError(f"manifest must be a dict of str keys or None, got {self.manifest!r}", param="manifest")
         return self
+
+
+def _whole(value) -> bool:
+    """Whether ``value`` is a whole number (an int, not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,9 +237,10 @@ def track_video(
         raise InputError(f"track must be a TrackOptions, e.g. TrackOptions(max_frames=5), got {type(track).__name__}",
                          param="track")
     track = (track if track is not None else TrackOptions()).checked()
-    if progress is not None and not callable(progress):
-        raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
-                         param="progress")
+    hooks = {"progress": (progress, "progress(done, total)"), "on_frame": (on_frame, "on_frame(index, face)")}
+    for name, (hook, call) in hooks.items():
+        if hook is not None and not callable(hook):
+            raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
     if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
         policy = RedetectionPolicy(1)
