@@ -277,3 +277,33 @@ def test_face_line_leaves_out_a_missing_score(model, shared_dir):
     lines = [_face_line(0, FaceFit(r, pts, "ibug68", (0.0, 0.0, 9.0, 9.0), c, {"fit": 0.1}))
              for c in (math.nan, None, 0.934)]
     assert "score" not in lines[0] and "score" not in lines[1] and "  score 0.93  " in lines[2]
+
+
+def test_track_json_interrupted_prints_the_partial_summary(small_photo, tmp_path, capsys, monkeypatch):
+    """``track --json`` interrupted after 2 frames: exit 130 and still exactly one JSON object on
+    stdout, the partial summary (complete false, interrupted_by SIGINT); with two videos, the list
+    so far with complete false beside it."""
+    import candidefit.photo.tracking as tracking
+    from candidefit.cli.app import main
+    from videos import write_video
+
+    img = read_image(small_photo)
+    clips = [write_video([np.roll(img, 2 * k, axis=1) for k in range(4)], tmp_path / f"{n}.avi") for n in "ab"]
+    settle = tracking._FrameLoop.settle
+
+    def interrupted_at_2(loop):
+        settle(loop)
+        if len(loop.rows) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(tracking._FrameLoop, "settle", interrupted_at_2)
+    base = ["--no-progress", "--json", "--no-video", "--method", "A6-WP", "-o", str(tmp_path / "out")]
+    assert main(["track", str(clips[0]), *base]) == 130
+    out = capsys.readouterr().out
+    d = json.loads(out)  # one object, nothing else
+    assert (d["video"], d["complete"], d["interrupted_by"], d["frames"]) == (str(clips[0]), False, "SIGINT", 2)
+    assert d["outputs"]["json"] == str(tmp_path / "out" / "a_track.partial.json")
+    assert main(["track", *map(str, clips), *base]) == 130
+    d = json.loads(capsys.readouterr().out)
+    assert (d["complete"], d["interrupted_by"], len(d["videos"])) == (False, "SIGINT", 1)
+    assert d["videos"][0]["frames"] == 2 and d["videos"][0]["complete"] is False

@@ -105,6 +105,21 @@ class _Tally:
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
+    def finish_interrupted(self, json_out: bool, key: str, n_inputs: int, exc: KeyboardInterrupt) -> None:
+        """With ``json_out``, the one JSON object of a run interrupted by ``exc``: the entry of one
+        input, else ``{KEY: [entries so far], "complete": false, "interrupted_by": SIGNAL}``."""
+        if not json_out:
+            return
+        if n_inputs == 1 and self.entries:
+            _print_json(self.entries[0])
+        else:
+            _print_json({key: self.entries, **self.extra, "complete": False, "interrupted_by": _signal_name(exc)})
+
+
+def _signal_name(exc: KeyboardInterrupt) -> str:
+    """The name of the signal that raised ``exc`` (SIGINT for a plain KeyboardInterrupt)."""
+    return signal.Signals(getattr(exc, "signum", int(signal.SIGINT))).name
+
 
 def pose_of(result) -> dict:
     """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult's head pose (None without one)."""
@@ -352,8 +367,12 @@ def track(
                                                          openface, gltf, identity=held),
                     output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
-    for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):
-        job.run(video, name, note)  # one iteration per video
+    try:
+        for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):
+            job.run(video, name, note)  # one iteration per video
+    except KeyboardInterrupt as exc:  # --json: the partial summary is still the one object
+        job.finish_interrupted(json_out, "videos", len(videos), exc)
+        raise
     job.finish(json_out, "videos")
 
 
@@ -403,6 +422,11 @@ class _TrackJob(_Tally):
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
             error_line(cli_message(exc) if live else _input_error(video, exc))
             entry["error"] = str(exc)
+        except KeyboardInterrupt as exc:  # the entry says so (the partial summary when the frames were kept)
+            entry.setdefault("complete", False)
+            entry.setdefault("interrupted_by", _signal_name(exc))
+            self.entries.append(entry)
+            raise
         self.entries.append(entry)
 
     def _track(self, video: Path, name: str, entry: dict):
