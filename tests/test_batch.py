@@ -327,6 +327,31 @@ def test_cli_json_summary_and_exit_status(scheduler, muct_slice, tmp_path, capsy
     assert "settings (chunk_size 50 there, 10 now)" in err and "--restart" in err and "--output" not in err
 
 
+def test_cli_json_interrupted_prints_the_partial_summary(scheduler, muct_slice, tmp_path, capsys, monkeypatch):
+    """``batch --json`` interrupted after its first partition: exit 130 and exactly one JSON object,
+    the partial summary (complete false, interrupted_by, what the dataset holds then)."""
+    import json
+
+    import candidefit.batch.runner as runner
+    from candidefit.cli.app import main
+
+    def interrupt(_data):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "partition_warnings", interrupt)
+    rc = main(["batch", str(muct_slice), "-o", str(tmp_path / "o"), "--scheduler", scheduler, "--chunk-size", "45",
+               "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 130
+    assert (d["complete"], d["interrupted_by"], d["output"], d["units"]) == (False, "SIGINT", str(tmp_path / "o"), 3)
+    parts = list((tmp_path / "o").glob("input=*/part-*.parquet"))
+    assert len(parts) == 1 and d["faces"] == d["faces_run"] and d["faces"] + d["failures"] > 0
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(parts[0]).to_pylist()
+    assert d["faces"] == sum(1 for r in rows if r["error"] is None and r["face"] is not None and r["face"] >= 0)
+
+
 # ------------------------------------------------------------------ without Dask (core too)
 
 

@@ -69,8 +69,9 @@ class BatchSummary:
     """What a batch run did and what the dataset holds: ``units`` planned and ``units_run``,
     ``faces`` and ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`),
     ``faces_run`` by this run, ``seconds`` (cluster start-up included), ``faces_per_s``, the
-    cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh) and
-    ``memory_per_worker_mb``."""
+    cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh),
+    ``memory_per_worker_mb``; ``complete`` False when interrupted (by the signal named
+    ``interrupted_by``)."""
 
     output: str
     units: int = 0
@@ -85,6 +86,8 @@ class BatchSummary:
     scheduler: str = ""
     dashboard: str | None = None
     memory_per_worker_mb: list[float] = field(default_factory=list)
+    complete: bool = True
+    interrupted_by: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict
@@ -271,7 +274,9 @@ def _flat(d: dict, prefix: str = "") -> dict:
 class BatchHooks:
     """Where :func:`run` reports: ``progress(done, total)`` with the items (faces, photos,
     frames) done; ``report(line)`` the cluster and its dashboard; ``warn(line)`` each problem
-    found while planning and each warning of the workers' fits (default :func:`warnings.warn`).
+    found while planning and each warning of the workers' fits (default :func:`warnings.warn`);
+    ``interrupted(summary)`` the partial summary of an interrupted run (what the dataset holds
+    then), before the interruption is raised again.
 
     >>> BatchHooks().progress is None
     True
@@ -280,6 +285,7 @@ class BatchHooks:
     progress: Callable[[int, int], None] | None = None
     report: Callable[[str], None] | None = None
     warn: Callable[[str], None] | None = None
+    interrupted: Callable[[BatchSummary], None] | None = None
 
 
 def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = None, *,
@@ -319,12 +325,36 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
                          str(out), param="out")
     job = _Job(config, model if model is not None else load_model(), out, scheduler, workers,
                hooks.progress or (lambda _done, _total: None), hooks.report or (lambda _msg: None), warn)
-    with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
-        folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
-        summary = _run_dataset(job, units, folders, resume, retry_failed)
+    summary = BatchSummary(output=str(out))
+    try:
+        with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
+            folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
+            _run_dataset(job, units, folders, resume, retry_failed, summary)
+    except KeyboardInterrupt as exc:
+        if hooks.interrupted is not None:
+            hooks.interrupted(_interrupted(summary, job, exc, t0))
+        raise
+    return _timed(summary, t0)
+
+
+def _timed(summary: BatchSummary, t0: float) -> BatchSummary:
+    """``summary`` with its ``seconds`` since ``t0`` and its ``faces_per_s``."""
     summary.seconds = time.perf_counter() - t0
     summary.faces_per_s = summary.faces_run / summary.seconds if summary.seconds > 0 else 0.0
     return summary
+
+
+def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: float) -> BatchSummary:
+    """The partial summary of a run interrupted by ``exc``: ``complete`` False, the signal, and what
+    the dataset holds (the partitions on disk; those written by this run)."""
+    import signal
+
+    summary.complete = False
+    summary.interrupted_by = signal.Signals(getattr(exc, "signum", int(signal.SIGINT))).name
+    with suppress(Exception):  # a dataset not yet made or unreadable: the counts stay 0
+        summary.faces, summary.failures, summary.failed = _count(job.out, sorted(dataset.done_keys(job.out)))
+        summary.faces_run = _count(job.out, job.written)[0]
+    return _timed(summary, t0)
 
 
 def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) -> BatchConfig:
@@ -361,11 +391,13 @@ class _Job:
     progress: Callable[[int, int], None]
     report: Callable[[str], None]
     warn: Callable[[str], None]
+    written: list[str] = field(default_factory=list)  # the partitions written by this run
 
 
-def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool) -> BatchSummary:
+def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool,
+                 summary: BatchSummary) -> None:
     """The run on the locked dataset ``job.out``: check it, plan against what it holds, fit what
-    is missing; the summary (without its times). ``folders``: the folder inputs (their records)."""
+    is missing; fills ``summary`` (not its times). ``folders``: the folder inputs (their records)."""
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
@@ -388,7 +420,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
         todo = [u for u in units if u.key not in on_disk or u.key in again]
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
-    summary = BatchSummary(output=str(out), units=len(units), units_run=len(todo))
+    summary.units, summary.units_run = len(units), len(todo)
     if not todo:
         job.progress(done, total)
     if todo:
@@ -396,7 +428,6 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
-    return summary
 
 
 def _planned(inputs, config, warn) -> list:
@@ -440,6 +471,7 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
             except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: recorded
                 data = _error_partition(unit, job.model, exc)
             dataset.write_partition(job.out, unit.key, data)
+            job.written.append(unit.key)
             for note in partition_warnings(data):  # a worker's warnings, reported here (one line each)
                 job.warn(note)
             done += unit.n_items

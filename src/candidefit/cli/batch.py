@@ -111,9 +111,10 @@ def batch(
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
                              video_chunk=video_chunk, max_pixels=max_px, group=group, overlays=overlays)
+        partial = (lambda s: _print_json(s.to_dict())) if json_out else None  # --json: one object, even then
         summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
                       resume=not restart, retry_failed=retry_failed, model=m,
-                      hooks=BatchHooks(bar, stderr_line, warning_line))
+                      hooks=BatchHooks(bar, stderr_line, warning_line, partial))
     _report(summary, json_out)
 
 
