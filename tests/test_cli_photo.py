@@ -307,3 +307,22 @@ def test_track_json_interrupted_prints_the_partial_summary(small_photo, tmp_path
     d = json.loads(capsys.readouterr().out)
     assert (d["complete"], d["interrupted_by"], len(d["videos"])) == (False, "SIGINT", 1)
     assert d["videos"][0]["frames"] == 2 and d["videos"][0]["complete"] is False
+
+
+def test_track_source_file_records_its_path(small_photo, tmp_path, capsys):
+    """``track --source FILE``: the entry and the manifest record the file's absolute path as
+    ``video`` (view finds the frames there), not the output name; a camera or URL is recorded as
+    what it is (a URL without its password)."""
+    from candidefit.cli.app import main
+    from candidefit.photo.live import source_record
+    from videos import write_video
+
+    img = read_image(small_photo)
+    clip = write_video([np.roll(img, 2 * k, axis=1) for k in range(3)], tmp_path / "clip.avi")
+    out = tmp_path / "out"
+    assert main(["track", "--source", str(clip), "--json", "--no-video", "--method", "A6-WP", "-o", str(out)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    manifest = json.loads((out / "clip_track.json").read_text())
+    assert d["video"] == manifest["video"] == str(clip.resolve())
+    assert source_record("3") == "camera 3"
+    assert source_record("http://u:secret@host:8080/s.mjpg?x=1") == "http://host:8080/s.mjpg?x=1"

@@ -402,7 +402,9 @@ class _TrackJob(_Tally):
         self.detector = new_detector()  # bad settings: exit 2, before any video is opened
 
     def run(self, video: Path, name: str, note: str | None) -> None:
-        entry: dict = {"video": stored_path(video), **self.used}
+        from candidefit.photo.live import source_record
+
+        entry: dict = {"video": stored_path(video) if self.source is None else source_record(self.source), **self.used}
         try:
             if note is not None:
                 warning_line(f"{video}: {note}")
@@ -435,7 +437,7 @@ class _TrackJob(_Tally):
         from candidefit.photo.tracking import track_video
 
         with ProgressBar("tracking", "frames", decimals=2) as bar:
-            manifest = {**self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
+            manifest = {"video": entry["video"], **self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=manifest),
                                progress=bar if self.progress else None, on_frame=self._on_frame(),

@@ -53,6 +53,26 @@ def source_name(source: str) -> str:
     return stem or "stream"
 
 
+def source_record(source: str) -> str:
+    """What a track's manifest records as its ``video``: a file's absolute path, ``camera N`` for
+    a camera, a URL without its user and password.
+
+    >>> source_record("0"), source_record("rtsp://me:pw@cam.local/live")
+    ('camera 0', 'rtsp://cam.local/live')
+    """
+    from urllib.parse import urlsplit, urlunsplit
+
+    from candidefit.util.paths import stored_path
+
+    target = _capture_target(source)
+    if isinstance(target, int):
+        return f"camera {target}"
+    if "://" not in target:
+        return stored_path(target)
+    url = urlsplit(target)
+    return urlunsplit(url._replace(netloc=url.netloc.rsplit("@", 1)[-1]))
+
+
 def source_frames(cap, source: str, first: np.ndarray, fps: float, frame_count: int | None) -> VideoFrames:
     """The frames of an opened capture ``cap`` from its first frame ``first`` on, timed by the clock
     (by ``fps`` for a file of ``frame_count`` frames); a source that stops early ends them with a warning."""
