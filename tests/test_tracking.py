@@ -288,10 +288,14 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     frames = [np.zeros((1024, 1280, 3), np.uint8) + k for k in range(5)]
     clip = write_video(frames, tmp_path / "clip.avi")
     res = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "out", model=model,
-                      track=TrackOptions(write_video=False, settle_frames=1))
+                      track=TrackOptions(write_video=False, settle_frames=1, smooth=0.5))
     assert [r["warm_start"] for r in res.rows] == [False, False, True, False, True]
     assert res.warm_start_rejected == [(3, "fit error")]
     s = res.summary()
+    manifest = json.loads(Path(res.files["json"]).read_text())
+    assert s["smooth"] == manifest["smooth"] == 0.5  # recorded like detect_every
+    # the summary's keys are the manifest's (docs/formats.md): outputs, not files
+    assert s["outputs"] == res.files and "files" not in s and set(s) | {"video"} == set(manifest)
     assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [3])
     assert s["options"] == FitOptions().validated().to_dict()  # how the frames were fitted
     assert json.loads(Path(res.files["json"]).read_text())["options"] == s["options"]
@@ -652,6 +656,7 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     doc = json.loads((tmp_path / "o" / "c_track.json").read_text())
     assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,
                                                                                                  "auto", 4)
+    assert doc["smooth"] is None  # no --smooth
     assert doc["shape"] is None and doc["warnings"] == [message]
     # docs/formats.md's "Track manifest" names every key of the manifest
     text = (Path(__file__).parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")

@@ -476,8 +476,7 @@ def _track_entry(res) -> dict:
     """A tracked video's summary as its manifest ``NAME_track.json`` has it: the files under
     ``outputs`` (with ``files``, the listing, when the manifest was written)."""
     d = res.summary()
-    files = d.pop("files")
-    d["outputs"] = files
+    files = d["outputs"]
     if files.get("json"):
         import json
         from contextlib import suppress

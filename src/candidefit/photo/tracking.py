@@ -126,8 +126,8 @@ class TrackResult:
     (``openface_table``, :mod:`candidefit.photo.openface`) and ``openface_columns``; the frames whose warm start
     was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
     (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
-    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` used; the model's
-    fingerprint and the fit ``options``."""
+    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
+    the model's fingerprint and the fit ``options``."""
 
     rows: list
     columns: list
@@ -140,6 +140,7 @@ class TrackResult:
     redetected: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
     detect_every: int = 1
+    smooth: float | None = None
     model_fingerprint: str | None = None
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
@@ -171,7 +172,7 @@ class TrackResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings
+        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
         (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
@@ -184,14 +185,14 @@ class TrackResult:
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
                        "warm_start_rejected": len(self.warm_start_rejected),
                        "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
-                       "detect_every": self.detect_every,
+                       "detect_every": self.detect_every, "smooth": self.smooth,
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
                        "redetected_frames": [k for k, _ in self.redetected],
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": self.shape_dict(),
-                       "files": self.files, "warnings": self.warnings})
+                       "outputs": self.files, "warnings": self.warnings})
 
     def shape_dict(self) -> dict[str, float] | None:
         """The shared shape parameters by unit name (None before the shape settled)."""
@@ -263,8 +264,8 @@ def track_video(
             raise
         loop.warn_unsettled(interrupted, video)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
-                 "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
-                 "openface_columns": loop.openface_columns}
+                 "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
+                 "openface_table": loop.openface, "openface_columns": loop.openface_columns}
         return out.commit(loop, wlist, interrupted, extra)
 
 
@@ -528,7 +529,6 @@ class _TrackWriter:
             from candidefit.util.paths import stored_path
 
             doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
-            doc.pop("files")
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
