@@ -13,6 +13,7 @@ from candidefit.evaluation.identity import synthetic_person
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.person import PersonView
+from candidefit.fit.uncertainty import typical_ranges
 from candidefit.fit.schemes import get_scheme
 
 
@@ -220,7 +221,7 @@ def test_views_are_told_apart_by_index_and_a_bad_scheme_leaves_its_view_out(fitt
 # candidefit fit IMAGE... --same-person
 # ------------------------------------------------------------------------------------------
 
-def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, capsys):
+def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, capsys, model):
     import json
 
     pytest.importorskip("dlib", reason="fit IMAGE detects faces: dlib ('detect' extra)")
@@ -234,11 +235,20 @@ def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, c
     d = json.loads(capsys.readouterr().out)
     person = d["same_person"]
     assert person["photos"] == 2 and person["used"] == [str(p) for p in photos] and person["left_out"] == {}
-    assert len(person["shape"]) == 14 and sum(x is None for x in person["shape_se"]) == 1  # the unit ibug68 lacks
+    names = list(model.shape_unit_names)
+    assert list(person["shape"]) == list(person["shape_se"]) == names  # by unit name, as every other shape
+    assert sum(x is None for x in person["shape_se"].values()) == 1  # the unit ibug68 lacks
+    se, ranges = np.array([np.nan if v is None else v for v in person["shape_se"].values()]), typical_ranges(model)
+    assert person["undetermined"] == [model.shape_unit_ids[i] for i in range(14) if se[i] > ranges[i]]
+    # its shape read back by track --identity
+    from candidefit.cli.person import parse_identity
+
+    saved = (tmp_path / Path(d["images"][0]["image"]).stem).with_suffix(".json")
+    assert parse_identity(str(saved), 10, True, model)[0].tolist() == list(person["shape"].values())
     for entry in d["images"]:
         saved = json.loads((tmp_path / Path(entry["image"]).stem).with_suffix(".json").read_text())
         assert len(entry["faces"]) == 1 and saved["same_person"] == entry["same_person"] == person  # as the guide says
-        assert list(entry["faces"][0]["shape"].values()) == pytest.approx(person["shape"], abs=1e-12)
+        assert entry["faces"][0]["shape"] == pytest.approx(person["shape"], abs=1e-12)
 
 
 def test_cli_same_person_photo_without_a_face_is_one_error_line(shared_dir, tmp_path, capsys):

@@ -30,8 +30,8 @@ def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
 
 def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
     """The shape fitted jointly from the picked face of each photo (``fit_kw``: the keywords of
-    :func:`candidefit.photo.pipeline.fit_image`), as ``{"shape", "shape_se", "photos", "used",
-    "left_out"}`` (``left_out``: photo → why); a photo whose face is left out gets one warning
+    :func:`candidefit.photo.pipeline.fit_image`), as ``{"shape", "shape_se"`` (by unit name),
+    ``"undetermined"`` (short ids, as a face's), ``"photos", "used", "left_out"}`` (photo → why); a photo whose face is left out gets one warning
     line (one without a face, or that fails, is left out too: its own error is reported when it is
     fitted). None when no photo has a face."""
     from candidefit.fit.fitter import Fitter
@@ -57,8 +57,15 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
         person = fitter.fit_person(views)
     for w in caught:
         warning_line(printable(str(w.message)))
-    se = [float(x) if math.isfinite(x) else None for x in person.shape_se]  # NaN: a unit no photo estimates
-    return {"shape": person.shape.tolist(), "shape_se": se, "photos": len(photos), "used": list(person.used),
+    from candidefit.fit.uncertainty import typical_ranges, undetermined
+
+    se, model = person.shape_se, fit_kw["model"]
+    names = model.shape_unit_names
+    return {"shape": dict(zip(names, person.shape.tolist(), strict=True)),
+            "shape_se": {n: float(x) if math.isfinite(x) else None  # NaN: a unit no photo estimates
+                         for n, x in zip(names, se, strict=True)},
+            "undetermined": [model.shape_unit_ids[i] for i in undetermined(se, typical_ranges(model)[:len(se)])],
+            "photos": len(photos), "used": list(person.used),
             "left_out": {**faceless, **{person.names[k]: why for k, why in person.left_out.items()}}}
 
 
@@ -139,6 +146,6 @@ def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) 
     from candidefit.photo.pipeline import FrameStart
 
     job.extra["same_person"] = person = shared_shape(photos, job.detector, {**fit_kw, "model": model})
-    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else person["shape"])
+    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else list(person["shape"].values()))
     if person is not None and text:
         stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
