@@ -13,8 +13,8 @@ from candidefit.evaluation.identity import synthetic_person
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.person import PersonView
-from candidefit.fit.uncertainty import typical_ranges
 from candidefit.fit.schemes import get_scheme
+from candidefit.fit.uncertainty import typical_ranges
 
 
 @pytest.fixture(scope="module")

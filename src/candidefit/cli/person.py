@@ -31,9 +31,9 @@ def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
 def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
     """The shape fitted jointly from the picked face of each photo (``fit_kw``: the keywords of
     :func:`candidefit.photo.pipeline.fit_image`), as ``{"shape", "shape_se"`` (by unit name),
-    ``"undetermined"`` (short ids, as a face's), ``"photos", "used", "left_out"}`` (photo → why); a photo whose face is left out gets one warning
-    line (one without a face, or that fails, is left out too: its own error is reported when it is
-    fitted). None when no photo has a face."""
+    ``"undetermined"`` (short ids, as a face's), ``"photos", "used", "left_out"}`` (photo → why);
+    a photo whose face is left out gets one warning line (one without a face, or that fails, is
+    left out too: its own error is reported when it is fitted). None when no photo has a face."""
     from candidefit.fit.fitter import Fitter
     from candidefit.fit.person import PersonView
     from candidefit.photo.pipeline import fit_image
