@@ -146,3 +146,9 @@ def test_read_track_table_bad_input(model, tmp_path):
     (tmp_path / "u.csv").write_bytes(b"\xff\xfe")
     with pytest.raises(InputError, match=r"u\.csv: not a UTF-8 text file"):
         read_track_table(tmp_path / "u.csv", model)
+    # a Parquet table (by its name or its magic bytes): one line naming the CSV beside it
+    for name, tail in (("v_track.parquet", ", v_track.csv beside it"), ("w_track.csv", "")):
+        (tmp_path / name).write_bytes(b"PAR1" + b"\0" * 8)
+        with pytest.raises(InputError) as info:
+            read_track_table(tmp_path / name, model)
+        assert str(info.value) == f"{tmp_path / name}: a Parquet table: this reads the CSV track table{tail}"

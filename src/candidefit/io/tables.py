@@ -161,9 +161,13 @@ def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
 def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
     """Read a track table CSV (long or short names) back into rows keyed by the long names, valued as
     :func:`candidefit.photo.rows.frame_row` makes them (the ``_se`` and ``warnings`` columns where the
-    table has them); InputError naming the file (and line) for anything malformed or of another model."""
+    table has them); InputError naming the file (and line) for anything malformed or of another model,
+    and for a Parquet table (naming the CSV beside it)."""
     path = Path(path)
     data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")
+    if data[:4] == b"PAR1" or path.suffix.lower() == ".parquet":
+        beside = f", {path.with_suffix('.csv').name} beside it" if path.suffix.lower() != ".csv" else ""
+        raise InputError(f"a Parquet table: this reads the CSV track table{beside}", path)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
