@@ -324,3 +324,25 @@ def test_truncated_mp4_raises(tmp_path):
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(path.read_bytes()[:-200])  # the moov index is written last
     _raises_naming(cut, iter_video_frames)
+
+
+def test_video_times_count_from_the_first_frame(tmp_path):
+    """A video whose first frame is presented at 2.0 s (PyAV, as ``track``'s overlay writer): the
+    times are seconds since frame 0 (docs/formats.md: 0.0, 0.1, ...), not presentation times."""
+    av = pytest.importorskip("av")
+    from fractions import Fraction
+
+    path = tmp_path / "offset.mp4"
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.time_base = Fraction(1, 10)
+        for k, f in enumerate(_synthetic_frames(5)):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(f[..., ::-1]), format="rgb24")
+            frame.pts, frame.time_base = 20 + k, Fraction(1, 10)  # 2.0 s, 2.1 s, ...
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode())
+    with av.open(str(path)) as src:
+        assert float(next(src.decode(video=0)).time) == pytest.approx(2.0)  # the file's presentation time
+    got = [t for _, t, _ in iter_video_frames(path)]
+    assert got == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-3)
