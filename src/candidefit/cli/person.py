@@ -143,9 +143,11 @@ def _check_model(d: dict, shape, model, path: Path) -> None:
 def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:
     """``fit --same-person``: the shared shape of ``photos`` into ``job``'s JSON and held in
     ``fit_kw`` for every photo's own fit (:func:`shared_shape`)."""
+    import numpy as np
+
     from candidefit.photo.pipeline import FrameStart
 
     job.extra["same_person"] = person = shared_shape(photos, job.detector, {**fit_kw, "model": model})
-    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else list(person["shape"].values()))
+    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else np.array(list(person["shape"].values())))
     if person is not None and text:
         stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
