@@ -4,6 +4,7 @@ writes the per-frame table, the overlay video and ``NAME_track.json`` as one out
 
 from __future__ import annotations
 
+import numbers
 import signal
 import time
 import warnings
@@ -16,7 +17,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
-from candidefit.fit.options import FitOptions, merge_options
+from candidefit.fit.options import FitOptions, _real_option, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
@@ -82,17 +83,39 @@ class TrackOptions:
     identity: Any = None
 
     def checked(self) -> TrackOptions:
-        """These options; InputError naming a bad ``columns``, ``smooth``, ``settle_frames`` or ``max_frames``."""
+        """These options; InputError naming the first field of a wrong type or out of range."""
+        for flag in ("share_shape", "warm_start", "write_video", "openface", "gltf"):
+            if not isinstance(getattr(self, flag), bool):
+                raise InputError(f"{flag} must be True or False, got {getattr(self, flag)!r}", param=flag)
+        for count, least, optional in (("settle_frames", 1, False), ("detect_every", 1, False),
+                                       ("max_frames", 1, True)):
+            value, none = getattr(self, count), " (None: every frame)" if optional else ""
+            if optional and value is None:
+                continue
+            if not _whole(value):
+                raise InputError(f"{count} must be a whole number{none}, got {value!r}", param=count)
+            if value < least:
+                raise InputError(f"{count} must be at least {least}{none}, got {value!r}", param=count)
         if self.columns not in TABLE_NAMINGS:
             raise InputError(f"columns must be {' or '.join(TABLE_NAMINGS)}, got {self.columns!r}", param="columns")
+        for number in ("smooth", "min_score"):
+            if getattr(self, number) is not None:
+                _real_option(getattr(self, number), number)
         if self.smooth is not None:
             ExponentialSmoother(self.smooth)  # its check, naming smooth
-        if self.settle_frames < 1:
-            raise InputError(f"settle_frames must be at least 1, got {self.settle_frames}", param="settle_frames")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise InputError(f"max_frames must be at least 1 (None: every frame), got {self.max_frames}",
-                             param="max_frames")
+        name = self.name
+        if name is not None and (not isinstance(name, str) or name in ("", ".", "..")
+                                 or any(c in name for c in "/\\\0")):
+            raise InputError(f"name must be a plain file name (no folder), got {name!r}", param="name")
+        if self.manifest is not None and not (isinstance(self.manifest, dict)
+                                              and all(isinstance(k, str) for k in self.manifest)):
+            raise InputError(f"manifest must be a dict of str keys or None, got {self.manifest!r}", param="manifest")
         return self
+
+
+def _whole(value) -> bool:
+    """Whether ``value`` is a whole number (an int, not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,8 +126,8 @@ class TrackResult:
     (``openface_table``, :mod:`candidefit.photo.openface`) and ``openface_columns``; the frames whose warm start
     was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
     (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
-    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` used; the model's
-    fingerprint and the fit ``options``."""
+    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
+    the model's fingerprint and the fit ``options``."""
 
     rows: list
     columns: list
@@ -117,6 +140,7 @@ class TrackResult:
     redetected: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
     detect_every: int = 1
+    smooth: float | None = None
     model_fingerprint: str | None = None
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
@@ -148,7 +172,7 @@ class TrackResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), files, warnings
+        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
         (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
@@ -161,14 +185,14 @@ class TrackResult:
                        "frames_warm_started": sum(1 for r in self.rows if r.get("warm_start")),
                        "warm_start_rejected": len(self.warm_start_rejected),
                        "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
-                       "detect_every": self.detect_every,
+                       "detect_every": self.detect_every, "smooth": self.smooth,
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
                        "redetected_frames": [k for k, _ in self.redetected],
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": self.shape_dict(),
-                       "files": self.files, "warnings": self.warnings})
+                       "outputs": self.files, "warnings": self.warnings})
 
     def shape_dict(self) -> dict[str, float] | None:
         """The shared shape parameters by unit name (None before the shape settled)."""
@@ -214,9 +238,10 @@ def track_video(
         raise InputError(f"track must be a TrackOptions, e.g. TrackOptions(max_frames=5), got {type(track).__name__}",
                          param="track")
     track = (track if track is not None else TrackOptions()).checked()
-    if progress is not None and not callable(progress):
-        raise InputError(f"progress must be a callable progress(done, total) or None, got {progress!r}",
-                         param="progress")
+    hooks = {"progress": (progress, "progress(done, total)"), "on_frame": (on_frame, "on_frame(index, face)")}
+    for name, (hook, call) in hooks.items():
+        if hook is not None and not callable(hook):
+            raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
     if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
         policy = RedetectionPolicy(1)
@@ -239,8 +264,8 @@ def track_video(
             raise
         loop.warn_unsettled(interrupted, video)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
-                 "model_fingerprint": model.fingerprint, "options": opts, "openface_table": loop.openface,
-                 "openface_columns": loop.openface_columns}
+                 "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
+                 "openface_table": loop.openface, "openface_columns": loop.openface_columns}
         return out.commit(loop, wlist, interrupted, extra)
 
 
@@ -504,7 +529,6 @@ class _TrackWriter:
             from candidefit.util.paths import stored_path
 
             doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
-            doc.pop("files")
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
