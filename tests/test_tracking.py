@@ -530,6 +530,9 @@ def test_dlib_jump_is_redetected_and_tracks_like_per_frame_detection(shared_dir,
     every1 = track_video(clip, det, tmp_path / "n1", model=model, track=TrackOptions(write_video=False, detect_every=1))
     assert [r["detected"] for r in res.rows] == [1] + [0] * 5 + [1] + [0] * 5
     assert res.redetected == [(6, "box content changed")]
+    assert res.warnings == every1.warnings == [  # a jump of 0.8 face widths: no overlap, maybe another person
+        "the tracked face was lost on frame 6: no face detected there overlaps its box, so another face is "
+        "tracked from there, its shape settled anew"]
     assert res.n_found == every1.n_found == 12
     x0 = [r["box_x0"] for r in res.rows]
     assert x0[:6] == pytest.approx([box[0]] * 6, abs=1e-6) and x0[6:] == pytest.approx([box[0] + 100] * 6, abs=3)
@@ -624,3 +627,87 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     section = text[text.index("### Track manifest"):text.index("## OpenFace CSV")]
     named = set(re.findall(r"`(\w+)`", section)) | {"warm_start_rejected_frames"}  # its (`_frames`)
     assert "`warm_start_rejected`(`_frames`)" in section and set(doc) <= named, set(doc) - named
+
+
+# --------------------------------------------------------------------------- two faces: the tracked one kept
+
+
+class _TwoFaceDetector(FixedDetector):
+    """Frame 0 (the first call): the face alone; from frame 1 on also a face 1.2 times as large,
+    500 px to the left (listed first); from frame ``lost_at`` on only that other face."""
+
+    def __init__(self, landmarks, lost_at: int | None = None):
+        super().__init__(landmarks)
+        centre = self.landmarks.mean(axis=0)
+        self.other = (self.landmarks - centre) * 1.2 + centre - [500.0, 0.0]
+        self.lost_at, self.calls = lost_at, 0
+
+    def detect(self, image):
+        k, self.calls = self.calls, self.calls + 1
+        one, other = super().detect(image)[0], Detection(tuple(landmarks_box(self.other)), self.other, "ibug68", 1.0)
+        return [one] if k == 0 else [other] if self.lost_at is not None and k >= self.lost_at else [other, one]
+
+
+def test_redetection_keeps_the_tracked_face_not_the_largest(annotated_face, model, tmp_path):
+    """Every frame detected (a detector without landmarks_in), a larger face beside the tracked one
+    from frame 1 on: every frame keeps the first frame's face (the largest then), no warning; the
+    larger face would be the pick without the tracked box."""
+    pytest.importorskip("cv2")
+    from candidefit.photo.detect import select_faces
+
+    clip = write_video(_textured_frames(6), tmp_path / "two.avi")
+    det = _TwoFaceDetector(annotated_face.landmarks)
+    res = track_video(clip, det, tmp_path / "out", model=model, track=TrackOptions(write_video=False, settle_frames=2))
+    assert det.calls == 6 and res.summary()["frames_detected"] == 6 and res.warnings == []
+    assert [r["box_x0"] for r in res.rows] == pytest.approx([annotated_face.box[0]] * 6)
+    assert [r["shape_fixed"] for r in res.rows] == [False, False, True, True, True, True]
+    dets = det.detect(None)
+    assert select_faces(dets)[0] is dets[0] and select_faces(dets, near=annotated_face.box)[0] is dets[1]
+
+
+@pytest.mark.parametrize("given", [False, True])
+def test_tracked_face_gone_another_taken_with_one_warning(annotated_face, model, tmp_path, given):
+    """From frame 3 only the other face (no overlap with the tracked box): one warning naming frame 3;
+    the shape is settled anew from the other face's frames (frames 3, 4 unfixed) and frame 3 is fitted
+    cold; an identity shape given is kept."""
+    pytest.importorskip("cv2")
+    clip = write_video(_textured_frames(7), tmp_path / "gone.avi")
+    det = _TwoFaceDetector(annotated_face.landmarks, lost_at=3)
+    identity = np.full(model.n_shape_units, 0.01) if given else None
+    res = track_video(clip, det, tmp_path / "out", model=model,
+                      track=TrackOptions(write_video=False, settle_frames=2, identity=identity))
+    kept = "with the given identity's shape" if given else "its shape settled anew"
+    assert res.warnings == ["the tracked face was lost on frame 3: no face detected there overlaps its box, so "
+                            f"another face is tracked from there, {kept}"]
+    x_other = float(landmarks_box(det.other)[0])
+    assert [r["box_x0"] for r in res.rows] == pytest.approx([annotated_face.box[0]] * 3 + [x_other] * 4)
+    fixed = [True] * 7 if given else [False, False, True, False, False, True, True]
+    assert [r["shape_fixed"] for r in res.rows] == fixed
+    assert res.rows[3]["warm_start"] is False and res.rows[2]["warm_start"] is given  # re-anchored on frame 3
+    if not given:
+        other = [np.array([r[c] for c in res.rows[0] if c.startswith("shape:")]) for r in res.rows[3:5]]
+        np.testing.assert_allclose(res.shape, np.median(other, axis=0), atol=1e-12)
+
+
+@pytest.mark.slow
+def test_dlib_face_beside_its_growing_mirror_stays_tracked(shared_dir, model, tmp_path):
+    """image_0010 (480 px wide) beside its mirror, the mirror growing from 0.8 to 1.3 times its size:
+    with detect_every=2 every frame's box stays on the left face (the mirror, the largest face by the
+    last frame, is not taken), no warning."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector, select_faces
+
+    det = DlibDetector(upsample=0)
+    img, box, centre = face_photo(shared_dir / "images", "image_0010.png", det)
+    w = img.shape[1]
+    mirror_centre = (w - 1 - centre[0], centre[1])
+    frames = [np.hstack([img, cv2.warpAffine(img[:, ::-1], cv2.getRotationMatrix2D(mirror_centre, 0.0, s),
+                                             (w, img.shape[0]), borderMode=cv2.BORDER_REFLECT)])
+              for s in np.linspace(0.8, 1.3, 8)]
+    assert select_faces(det.detect(frames[0]))[0].box[0] < w and select_faces(det.detect(frames[-1]))[0].box[0] > w
+    res = track_video(write_video(frames, tmp_path / "mirror.avi"), det, tmp_path / "out", model=model,
+                      track=TrackOptions(write_video=False, detect_every=2))
+    assert res.n_found == 8 and res.warnings == []
+    assert all(r["box_x1"] < w for r in res.rows), [r["box_x0"] for r in res.rows]
+    assert res.summary()["frames_detected"] >= 4

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Protocol, cast, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
 
@@ -130,7 +131,7 @@ def landmarks_box(landmarks: np.ndarray) -> np.ndarray:
     return np.concatenate([pts.min(axis=0), pts.max(axis=0)])
 
 
-def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+def box_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> np.ndarray:
     """Intersection over union (N, M) of every box of ``boxes_a`` (N, 4) with every box of ``boxes_b``
     (M, 4); 0 where a union is empty.
 
@@ -156,11 +157,14 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
 
 
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
-                 all_faces: bool = False, score_margin: float = SCORE_MARGIN) -> list[Detection]:
+                 all_faces: bool = False, score_margin: float = SCORE_MARGIN,
+                 near: Sequence[float] | None = None) -> list[Detection]:
     """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score, no score,
     counts as ``min_score``); the pick is the largest
     box among those scoring at least ``best − score_margin`` (size decides between faces of similar
-    evidence); ``all_faces``: every kept detection, the pick first, then largest first.
+    evidence); ``all_faces``: every kept detection, the pick first, then largest first. ``near``: the
+    box of a tracked face; the pick is then the kept detection overlapping it most if their IoU is
+    above :data:`NMS_IOU` (the same face).
     """
     if not math.isfinite(min_score):
         raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
@@ -170,6 +174,8 @@ def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_D
         return []
     best = max(score[id(d)] for d in kept)
     pick = next(d for d in kept if score[id(d)] >= best - score_margin)  # the largest such
+    if near is not None:  # the box's two corners are the "landmarks" whose box it is
+        pick = select_by_overlap(kept, np.reshape(np.asarray(near, dtype=float), (2, 2)), NMS_IOU) or pick
     return [pick] + [d for d in kept if d is not pick] if all_faces else [pick]
 
 

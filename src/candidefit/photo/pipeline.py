@@ -146,19 +146,20 @@ def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
 
 
 def _detected_faces(img, detector, model: CandideModel, timing: dict, search: FaceSearch,
-                    face_size: float | None) -> tuple[list, int]:
-    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps, as
-    :func:`fit_image` lists them, and how many it found; sets the stage seconds in ``timing``."""
+                    start: FrameStart) -> tuple[list, int]:
+    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps (for
+    ``start``'s face size and near its box), as :func:`fit_image` lists them, and how many it found;
+    sets the stage seconds in ``timing``."""
     if detector is None:
         raise InputError("no detector and no landmarks: give landmarks or install the detector")
     t = time.perf_counter()
     from candidefit.photo.detect import MIN_SCORE_DEFAULT, SizedDetector, select_faces
 
-    sized = face_size is not None and isinstance(detector, SizedDetector)
-    dets = list(detector.detect_sized(img, face_size) if sized else detector.detect(img))
+    sized = start.face_size is not None and isinstance(detector, SizedDetector)
+    dets = list(detector.detect_sized(img, start.face_size) if sized else detector.detect(img))
     timing["detection"] = time.perf_counter() - t
     chosen = select_faces(dets, MIN_SCORE_DEFAULT if search.min_score is None else search.min_score,
-                          search.all_faces)
+                          search.all_faces, near=start.near)
     det_timing = getattr(detector, "last_timing", None) or {}
     if det_timing.get("landmarks") is not None:  # the backend timed its two stages
         timing["detection"], timing["landmarks"] = det_timing["detection"], det_timing["landmarks"]
@@ -190,13 +191,15 @@ class FrameStart:
     """What a fit of one of many images (a video's frames) takes from the others: the warm
     start of the first face (:func:`~candidefit.photo.warmstart.warm_start_point`), the shape
     held fixed, the expected face width in pixels (a
-    :class:`~candidefit.photo.detect.SizedDetector` scans for it faster) and the model's
-    :class:`Fitters` (their setup precomputed once)."""
+    :class:`~candidefit.photo.detect.SizedDetector` scans for it faster), the model's
+    :class:`Fitters` (their setup precomputed once) and the box of the face tracked so far (the
+    detection overlapping it is fitted, ``near`` of :func:`~candidefit.photo.detect.select_faces`)."""
 
     initial: FitResult | WarmStart | None = None
     fixed_shape: np.ndarray | None = None
     face_size: float | None = None
     fitters: Fitters | None = None
+    near: tuple[float, float, float, float] | None = None
 
 
 def fit_image(
@@ -235,7 +238,7 @@ def fit_image(
         found = [(lm, sch, _landmarks_box(lm), None, "landmarks",
                   {"detection": None, "landmarks": timing["landmarks"]})]
     else:
-        found, n_detected = _detected_faces(img, detector, model, timing, search, start.face_size)
+        found, n_detected = _detected_faces(img, detector, model, timing, search, start)
     faces, fit_total = [], 0.0
     for k, (lm, sch, box, conf, src, t_stage) in enumerate(found):  # one iteration per face
         t = time.perf_counter()

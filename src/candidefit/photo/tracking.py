@@ -24,6 +24,7 @@ from candidefit.io.tablefiles import have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, short_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import load_model
+from candidefit.photo.detect import NMS_IOU, box_iou
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
@@ -33,6 +34,7 @@ from candidefit.photo.warmstart import (
     ExponentialSmoother,
     RedetectionPolicy,
     WarmStartGuard,
+    _refit_cold,
     fit_tracked_frame,
 )
 from candidefit.util.atomic import write_file
@@ -306,13 +308,15 @@ class _FrameLoop:
         self.shapes: list[np.ndarray] = []
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
-        self.fixed_shape: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
+        self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
+        self.fixed_shape = self.given
         self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
         self.fitters = Fitters(model)  # one precomputed setup for all frames
         self.rejected: list[tuple[int, str]] = []
         self.redetected: list[tuple[int, str]] = []
+        self.changed: list[int] = []  # the frames where another face was taken (no detection overlapped)
         self.stages = {"detection": 0.0, "landmarks": 0.0, "fit": 0.0, "total": 0.0}
         self.t_start = time.perf_counter()
 
@@ -394,12 +398,27 @@ class _FrameLoop:
                 policy.record(index, frame, face, detected=False)
                 return replace(fit, faces=(face,)), warm, reason, False
             self.redetected.append((index, lost))
-        start = FrameStart(fixed_shape=self.fixed_shape, fitters=self.fitters, face_size=policy.face_size)
+        start = FrameStart(fixed_shape=self.fixed_shape, fitters=self.fitters, face_size=policy.face_size,
+                           near=policy.box)
         fit, warm, reason = fit_tracked_frame(frame, self.detector, self.model, self.options, previous, self.guard,
                                               start, min_score=self.min_score)
         _add_timing(self.stages, fit.timing)
+        if fit.faces and policy.box is not None and box_iou(policy.box, fit.faces[0].box)[0, 0] <= NMS_IOU:
+            fit, warm, reason = self._another_face(index, fit), False, None
         policy.record(index, frame, fit.faces[0] if fit.faces else None, detected=True)
         return fit, warm, reason, True
+
+    def _another_face(self, index: int, fit: ImageFit) -> ImageFit:
+        """Frame ``index``'s face overlaps none of the tracked face's box: another face. Its fit
+        cold, the anchor, smoothing and shape (unless given) of the face tracked so far forgotten."""
+        self.changed.append(index)
+        self.guard.reset()
+        if self.smoother is not None:
+            self.smoother.reset()
+        self.fixed_shape, self.shapes, self.views = self.given, [], []
+        fit = _refit_cold(fit, self.model, self.options, self.fixed_shape, self.fitters)
+        self.guard.anchor = fit.faces[0].result
+        return fit
 
 
 def _add_timing(stages: dict[str, float], timing: dict) -> None:
@@ -408,19 +427,29 @@ def _add_timing(stages: dict[str, float], timing: dict) -> None:
         stages[k] += timing.get(k) or 0.0
 
 
-def _track_warnings(wlist: list, rejected: list, rows: list) -> list[str]:
-    """The warnings of a tracked video: those issued (a truncated video, ...), the warm starts
-    rejected and the frames whose mesh folds (the first ten named)."""
+def _track_warnings(wlist: list, rejected: list, rows: list, changed: list[int], given: bool) -> list[str]:
+    """The warnings of a tracked video: those issued (a truncated video, ...), the frames where
+    another face was taken (``changed``; ``given``: an identity shape), the warm starts rejected and
+    the frames whose mesh folds (the first ten named)."""
     caught = [str(w.message) for w in wlist]
+    if changed:
+        caught.append(f"the tracked face was lost on frame{'s' * (len(changed) > 1)} {_listed(changed)}: no face "
+                      "detected there overlaps its box, so another face is tracked from there, "
+                      + ("with the given identity's shape" if given else "its shape settled anew"))
     if rejected:
         reasons = sorted({r for _, r in rejected})
         caught.append(f"warm start rejected on {len(rejected)} of {len(rows)} frames "
                       f"({', '.join(reasons)}); those frames were fitted cold")
-    folded = [str(r["frame"]) for r in rows if (r.get("e_flip") or 0) > 0]
+    folded = [r["frame"] for r in rows if (r.get("e_flip") or 0) > 0]
     if folded:
         caught.append(f"the fitted mesh folds (e_flip > 0) on {len(folded)} of {len(rows)} frames "
-                      f"({', '.join(folded[:10])}{', ...' if len(folded) > 10 else ''})")
+                      f"({_listed(folded)})")
     return caught
+
+
+def _listed(frames: list[int]) -> str:
+    """The first ten frame numbers, comma-separated (``...`` after them if there are more)."""
+    return ", ".join(str(k) for k in frames[:10]) + (", ..." if len(frames) > 10 else "")
 
 
 _TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet|openface\.csv|glb)|_overlay\.mp4)"
@@ -483,7 +512,7 @@ class _TrackWriter:
         out_dir = fset.folder
         partial = interrupted is not None
         files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
-        warned = _track_warnings(wlist, rejected, rows)
+        warned = _track_warnings(wlist, rejected, rows, loop.changed, loop.given is not None)
         if partial:
             fset.discard()  # the overlay video of the frames done is not kept
             if not rows:

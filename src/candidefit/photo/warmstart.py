@@ -279,6 +279,11 @@ class RedetectionPolicy:
             self._errors.append(err)
 
     @property
+    def box(self) -> tuple[float, float, float, float] | None:
+        """The face's box in the last frame with a face (None after a frame without a face)."""
+        return self._box
+
+    @property
     def face_size(self) -> float | None:
         """Width (px) of the face's box in the last frame with a face (the size its re-detection
         scans for, :meth:`candidefit.photo.detect.DlibDetector.detect_sized`); None after a frame
