@@ -388,3 +388,10 @@ def test_cli_track_identity_file_holds_the_shape_of_a_fit(shared_dir, clip, mode
         f"candidefit: error: {tmp_path / 'other.json'}: --identity: a result of another model (fingerprint "
         f"ffffffffffff, the model's is {model.fingerprint[:12]})"]
     assert not (tmp_path / "o").exists()
+    d["faces"] = [json.loads((tmp_path / "obama.json").read_text())["faces"][0]] * 3  # as fit --all-faces writes
+    (tmp_path / "three.json").write_text(json.dumps(d))
+    assert main(["track", str(clip), "--identity", str(tmp_path / "three.json"), "-o", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"candidefit: error: {tmp_path / 'three.json'}: --identity: it holds 3 faces; give a one-face fit JSON "
+        "(fit without --all-faces)"]
+    assert not (tmp_path / "o").exists()

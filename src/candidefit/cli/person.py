@@ -87,8 +87,8 @@ def parse_identity(value: str | None, settle_frames: int, share_shape: bool, mod
 
 
 def _shape_file(path: Path, model):
-    """The shape saved by ``candidefit fit`` (``NAME.json``: its first face's shape, or the
-    ``same_person`` shape), in model order."""
+    """The shape saved by ``candidefit fit`` (``NAME.json`` of one face, or the ``same_person``
+    shape), in model order."""
     import json
 
     import numpy as np
@@ -107,6 +107,9 @@ def _shape_file(path: Path, model):
                          "NAME.json (fit -o writes one per photo)", path)
     if shape is None and isinstance(d, dict):
         faces = d.get("faces") or [d]
+        if isinstance(faces, list) and len(faces) > 1:
+            raise InputError(f"--identity: it holds {len(faces)} faces; give a one-face fit JSON (fit without "
+                             "--all-faces)", path)
         shape = faces[0].get("shape") if isinstance(faces[0], dict) else None
     if isinstance(d, dict):
         _check_model(d, shape, model, path)
