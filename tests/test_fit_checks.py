@@ -314,6 +314,44 @@ def test_landmarks_far_outside_the_image(model, f10):
     assert "landmarks_outside_image" not in _codes(fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010))
 
 
+def test_face_at_the_image_border(model, f10):
+    """image_0010's face (inner points up to x = 843.1: brow end 26, eye corner 45 at 811.0; the jaw
+    to 912.8, the chin to y = 507.6) in images cut to clip it: a point off the outline within 1 px of
+    the border warns, the jaw or chin alone does not, nor an unknown image size; points far outside
+    give landmarks_outside_image only."""
+    def edge(size, points=f10):
+        r = fit_landmarks(points, "ibug68", model, image_size=size)
+        return [w.message for w in r.warnings if w.code == "face_at_edge"], _codes(r)
+
+    clipped = "the frame clips the face, so the head pose may be wrong"
+    assert edge((844, 1024))[0] == [f"1 feature point touches the border of the 844 x 1024 image off the face "
+                                    f"outline: {clipped}"]
+    assert edge((845, 1024))[0] == [f"1 feature point touches the border of the 845 x 1024 image off the face "
+                                    f"outline: {clipped}"]  # 843.1 is 0.9 px from the last column
+    assert edge((812, 1024))[0] == [f"2 feature points touch the border of the 812 x 1024 image off the face "
+                                    f"outline: {clipped}"]
+    assert edge((846, 1024))[0] == [] and edge((1280, 480))[0] == []  # the jaw, the chin clipped: no warning
+    assert edge(IMAGE_0010)[0] == [] and "face_at_edge" not in _codes(fit_landmarks(f10, "ibug68", model))
+    assert edge(IMAGE_0010, f10 + 5000.0)[1] & {"face_at_edge", "landmarks_outside_image"} == {
+        "landmarks_outside_image"}
+    left = f10 - [f10[17:, 0].min(), 0.0]  # an inner point on column 0
+    assert edge(IMAGE_0010, left)[0][0].startswith("1 feature point touches the border of the 1280 x 1024")
+
+
+@pytest.mark.slow
+def test_photos_of_the_shared_images_are_not_at_the_edge(shared_dir):
+    """Every face dlib finds in the four shared photos (einstein.jpg has two): no face_at_edge."""
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.pipeline import FaceSearch, fit_image
+
+    det = DlibDetector()
+    photos = ("biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg")
+    codes = [[w.code for w in face.result.warnings] for p in photos
+             for face in fit_image(shared_dir / "images" / p, det, search=FaceSearch(all_faces=True)).faces]
+    assert len(codes) == 5 and not any("face_at_edge" in c for c in codes)
+
+
 def test_mirrored_points_face_turned_away(model, f10):
     mirrored = f10.copy()
     mirrored[:, 0] = IMAGE_0010[0] - 1 - mirrored[:, 0]  # x mirrored, same point order

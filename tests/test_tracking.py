@@ -711,3 +711,28 @@ def test_dlib_face_beside_its_growing_mirror_stays_tracked(shared_dir, model, tm
     assert res.n_found == 8 and res.warnings == []
     assert all(r["box_x1"] < w for r in res.rows), [r["box_x0"] for r in res.rows]
     assert res.summary()["frames_detected"] >= 4
+
+
+@pytest.mark.slow
+def test_face_sliding_out_of_the_frame_warns_at_the_edge(shared_dir, model, tmp_path):
+    """image_0010 (480 px wide) moved right 10 px a frame (black behind it) until dlib loses it:
+    face_at_edge on exactly the frames whose brow and eye points reach the border (7, 8, 9; frame 9's
+    yaw is more than 5° off), none before (the jaw alone clipped from frame 4 on)."""
+    pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector
+
+    det = DlibDetector(upsample=0)
+    img, _, _ = face_photo(shared_dir / "images", "image_0010.png", det)
+    frames = []
+    for k in range(12):
+        s = 100 + 10 * k
+        frames.append(np.zeros_like(img))
+        frames[-1][:, s:] = img[:, :img.shape[1] - s]
+    res = track_video(write_video(frames, tmp_path / "slide.avi"), det, tmp_path / "out", model=model,
+                      track=TrackOptions(write_video=False, detect_every=1))
+    assert [r["frame"] for r in res.rows if "face_at_edge" in r["warnings"]] == [7, 8, 9]
+    assert [r["face_found"] for r in res.rows] == [True] * 10 + [False] * 2
+    assert res.summary()["frame_warnings"]["face_at_edge"] == [7, 8, 9]
+    yaw = [r["yaw_deg"] for r in res.rows[:10]]
+    assert abs(yaw[9] - np.median(yaw[:7])) > 5.0 > np.ptp(yaw[:9])

@@ -18,8 +18,8 @@ from concurrent.futures import ProcessPoolExecutor
 from candidefit import load_model
 from candidefit.evaluation.protocol import EvaluationConfig, evaluate_face, fit_configs, real_faces
 from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
-from candidefit.fit import fit_landmarks
 from candidefit.fit.checks import rms_radius
+from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.schemes import get_scheme
 
 _STATE: dict = {}

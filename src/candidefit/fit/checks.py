@@ -21,7 +21,8 @@ if TYPE_CHECKING:
 
 __all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "MIN_FACE_RADIUS_PX", "FOCAL_RANGE",
            "MAX_YAW_DEG", "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO",
-           "MAX_POSE_ANISOTROPY", "rms_radius", "centred_points", "numeric_warnings", "fit_checks", "pose_checks",
+           "MAX_POSE_ANISOTROPY", "EDGE_MARGIN_PX", "rms_radius", "centred_points", "numeric_warnings", "fit_checks",
+           "image_checks", "pose_checks",
            "plausibility_checks", "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values"]
 
 #: Every warning code, with what it means. A result's ``warnings`` hold only these codes.
@@ -32,6 +33,8 @@ WARNING_CODES: dict[str, str] = {
     "numerical_warning": "NumPy/SciPy reported an overflow, a division by zero or an invalid value "
                          "during the fit or the head-pose estimate (their messages are given)",
     "landmarks_outside_image": "feature points lie outside the image by more than 10% of its larger side",
+    "face_at_edge": "feature points off the face outline touch the image border: the frame clips the face, "
+                    "so the head pose may be wrong",
     "large_reprojection_error": "the RMS reprojection error exceeds 25% of the feature points' RMS "
                                 "radius: the model does not explain the points (not a face, or a bad "
                                 "detection)",
@@ -55,6 +58,9 @@ WARNING_CODES: dict[str, str] = {
 
 #: How far (fraction of the image's larger side) a feature point may lie outside the image.
 OUTSIDE_MARGIN = 0.10
+#: A feature point off the face outline (not a contour point) closer than this to the image border, in
+#: pixels, marks a face the frame clips (measured: docs/research/figures.md, "Sanity checks").
+EDGE_MARGIN_PX = 1.0
 #: Largest RMS reprojection error, as a fraction of the feature points' RMS radius (the thresholds'
 #: measurements: docs/research/figures.md, "Sanity checks" and "Plausibility warnings").
 MAX_RMSE_RATIO = 0.25
@@ -162,13 +168,38 @@ def finite_values(camera, *arrays) -> bool:
     return bool(np.isfinite(P).all() and all(np.isfinite(np.asarray(a, dtype=float)).all() for a in arrays))
 
 
+def image_checks(f: np.ndarray, image_size: tuple[int, int], contour: np.ndarray | None = None) -> list[FitWarning]:
+    """``landmarks_outside_image`` for feature points ``f`` (M, 2) more than :data:`OUTSIDE_MARGIN`
+    outside the ``(width, height)`` image, else ``face_at_edge`` for points off the outline (``contour``
+    (M,) True on it; None: no point is) within :data:`EDGE_MARGIN_PX` of its border or beyond.
+
+    >>> [w.code for w in image_checks(np.array([[10.0, 10.0], [639.0, 20.0]]), (640, 360))]
+    ['face_at_edge']
+    """
+    w, h = image_size
+    m = OUTSIDE_MARGIN * max(w, h)
+    outside = (f[:, 0] < -m) | (f[:, 0] > w - 1 + m) | (f[:, 1] < -m) | (f[:, 1] > h - 1 + m)
+    if outside.any():
+        return [FitWarning("landmarks_outside_image", f"{int(outside.sum())} of {len(f)} feature points "
+                           f"lie more than {m:.0f} px outside the {w} x {h} image")]
+    inner = f if contour is None else f[~np.asarray(contour, dtype=bool)]
+    border = np.minimum(np.minimum(inner[:, 0], w - 1 - inner[:, 0]), np.minimum(inner[:, 1], h - 1 - inner[:, 1]))
+    n = int((border < EDGE_MARGIN_PX).sum())
+    if not n:
+        return []
+    return [FitWarning("face_at_edge", f"{n} feature point{'s touch' if n > 1 else ' touches'} the border of "
+                       f"the {w} x {h} image off the face outline: the frame clips the face, so the head pose "
+                       "may be wrong")]
+
+
 def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, image_size, numeric: list,
-               rho: float | None = None) -> tuple[list[FitWarning], bool]:
+               rho: float | None = None, contour: np.ndarray | None = None) -> tuple[list[FitWarning], bool]:
     """The checks made when a fit ends: ``state`` (its camera, model points X (M, 3), parameters,
     convergence) fitted to the feature points ``f`` (M, 2) with projections ``proj`` and mean
     squared error ``mse`` (pixels²); ``numeric`` the RuntimeWarnings caught during the fit
-    (:func:`numeric_warnings`); ``rho`` ``rms_radius(f)`` when the caller has it. Returns the
-    warnings and whether the fit converged (False when a value is not finite).
+    (:func:`numeric_warnings`); ``rho`` ``rms_radius(f)`` when the caller has it; ``contour``: which
+    points are on the face outline (:func:`image_checks`). Returns the warnings and whether the fit
+    converged (False when a value is not finite).
     """
     from candidefit.fit.camera_step import degeneracy
 
@@ -184,12 +215,7 @@ def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, ima
         out.append(FitWarning("not_converged", f"stopped after {state.iterations} iterations without meeting "
                               "the tolerance"))
     if image_size is not None:
-        w, h = image_size
-        m = OUTSIDE_MARGIN * max(w, h)
-        outside = (f[:, 0] < -m) | (f[:, 0] > w - 1 + m) | (f[:, 1] < -m) | (f[:, 1] > h - 1 + m)
-        if outside.any():
-            out.append(FitWarning("landmarks_outside_image", f"{int(outside.sum())} of {len(f)} feature points "
-                                  f"lie more than {m:.0f} px outside the {w} x {h} image"))
+        out += image_checks(f, image_size, contour)
     rho = rms_radius(f) if rho is None else rho
     if rho < MIN_FACE_RADIUS_PX:
         out.append(FitWarning("small_face", f"the feature points' RMS radius is {rho:.3g} px (below "

@@ -590,7 +590,8 @@ def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_sta
     ``rho``: the feature points' RMS radius; ``plausible``: with the plausibility checks)."""
     proj, mse, (g_value, flips, flips_w) = measured
     camera, p, X = state.camera, state.p, state.model_points
-    warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho)
+    warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho,
+                                          contour=pb.setup.contour)
     if plausible and not any(w.code == "non_finite" for w in warns):
         warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
     return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,

@@ -427,7 +427,8 @@ def _add_timing(stages: dict[str, float], timing: dict) -> None:
         stages[k] += timing.get(k) or 0.0
 
 
-def _track_warnings(wlist: list, rejected: list, rows: list, changed: list[int], given: bool) -> list[str]:
+def _track_warnings(wlist: list, rejected: list, rows: list, changed: list[int] | None = None,
+                    given: bool = False) -> list[str]:
     """The warnings of a tracked video: those issued (a truncated video, ...), the frames where
     another face was taken (``changed``; ``given``: an identity shape), the warm starts rejected and
     the frames whose mesh folds (the first ten named)."""
