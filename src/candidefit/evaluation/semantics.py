@@ -245,12 +245,15 @@ def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
     return out
 
 
-def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool, progress) -> list[FitResult]:
-    """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or as reported."""
+def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool, progress,
+               reported: Experiment | None = None) -> list[FitResult]:
+    """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or
+    as reported (with the research settings ``reported``, if given)."""
     from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE
     from candidefit.fit.fitter import Fitters
 
-    fitters, experiment = Fitters(model), Experiment(untied_units=untied)
+    fitters = Fitters(model)
+    experiment = Experiment(untied_units=True) if untied else reported or Experiment()
     out = []
     for k, f in enumerate(faces):
         out.append(fitters.get(f.scheme(scheme), experiment=experiment).fit(f.landmarks, MUCT_IMAGE_SIZE))
@@ -273,9 +276,11 @@ def check_faces(faces: int | None) -> None:
 
 
 def muct_semantics(model: CandideModel, faces: int | None = None,
-                   progress: Callable[[int, int | None], None] | None = None, muct=None) -> dict:
+                   progress: Callable[[int, int | None], None] | None = None, muct=None,
+                   experiment: Experiment | None = None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
-    images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``)."""
+    images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``,
+    with the research settings ``experiment`` if given)."""
     from candidefit.evaluation.muct_data import read_muct
 
     check_faces(faces)
@@ -285,7 +290,7 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
     subjects = np.array([f.info.subject for f in chosen])
     out: dict = {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68"}
     for key, untied in (("fitted", True), ("reported", False)):
-        results = _muct_fits(model, chosen, scheme, untied, progress)
+        results = _muct_fits(model, chosen, scheme, untied, progress, experiment)
         corr = [correlates(face_points(f.landmarks, f.scheme(scheme), r)) for f, r in zip(chosen, results, strict=True)]
         est = sorted(set().union(*(r.parameters.estimated_animation for r in results)))
         out[key] = _unit_rows(model, np.array([r.parameters.a for r in results]), corr,
@@ -294,7 +299,7 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
     return out
 
 
-def _clip_rows(clip: str, detector: str, model: CandideModel, progress=None, **fit_kwargs) -> list:
+def _clip_rows(clip: str, detector: str, model: CandideModel, progress=None, experiment=None) -> list:
     """``(landmarks, result)`` of every frame of ``clip`` tracked with ``detector`` (None: no face)."""
     from candidefit.photo.detectors import make_detector
     from candidefit.photo.tracking import TrackOptions, track_video
@@ -303,7 +308,7 @@ def _clip_rows(clip: str, detector: str, model: CandideModel, progress=None, **f
     rows: list = []
     with tempfile.TemporaryDirectory() as tmp:
         track_video(shared_dir() / "videos" / f"{clip}.mp4", make_detector(detector, tracking=True), tmp,
-                    model=model, track=TrackOptions(write_video=False), progress=progress, **fit_kwargs,
+                    model=model, track=TrackOptions(write_video=False), progress=progress, experiment=experiment,
                     on_frame=lambda i, face: rows.append(None if face is None else (face.landmarks, face.result)))
     return rows
 
@@ -389,9 +394,11 @@ def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
 def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
                     detectors: Sequence[str] = ("dlib", "mediapipe"),
                     warn: Callable[[str], None] | None = None,
-                    progress: Callable[[int, int | None], None] | None = None) -> dict:
+                    progress: Callable[[int, int | None], None] | None = None,
+                    experiment: Experiment | None = None) -> dict:
     """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning,
-    left out); ``progress(frames, None)``: the frames tracked so far, of every clip."""
+    left out); ``progress(frames, None)``: the frames tracked so far, of every clip; ``experiment``:
+    research settings of the tracking fits."""
     from candidefit.errors import InputError
     from candidefit.photo.detectors import detector_scheme
 
@@ -401,7 +408,7 @@ def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
         for clip in clips:
             try:
                 rows = _clip_rows(clip, det, model, None if progress is None else
-                                  lambda k, _n, at=done: progress(at + k, None))
+                                  lambda k, _n, at=done: progress(at + k, None), experiment)
                 done += len(rows)
             except InputError as exc:
                 if warn is not None:
@@ -428,9 +435,11 @@ def _by_unit(sets: dict[str, dict]) -> dict[str, dict]:
 
 def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence[str] = CLIPS,
                   detectors: Sequence[str] = ("dlib", "mediapipe"), warn: Callable[[str], None] | None = None,
-                  progress: Callable[[int, int | None], None] | None = None) -> dict:
+                  progress: Callable[[int, int | None], None] | None = None,
+                  experiment: Experiment | None = None) -> dict:
     """``evaluate semantics``: :func:`muct_semantics` (``faces``: the first N), :func:`video_semantics`,
-    the per-unit table ``units`` (reported units), the ties of each scheme and the units without a correlate."""
+    the per-unit table ``units`` (reported units), the ties of each scheme and the units without a
+    correlate; ``experiment``: research settings of the reported fits (docs/scripts/unit_preference.py)."""
     import time
 
     from candidefit.fit.ties import unit_ties
@@ -446,9 +455,9 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
         fits[0] = n or 0
         progress(k, fits[0] + frames)  # type: ignore[misc]
 
-    muct = muct_semantics(model, faces, None if progress is None else muct_step)
+    muct = muct_semantics(model, faces, None if progress is None else muct_step, experiment=experiment)
     videos = video_semantics(model, clips, detectors, warn, None if progress is None else
-                             lambda k, _n: progress(fits[0] + k, fits[0] + frames))
+                             lambda k, _n: progress(fits[0] + k, fits[0] + frames), experiment)
     sets = {"muct": muct["reported"], **{k: v["units"] for k, v in videos.items()}}
     ties = {}
     for name in ("ibug68", "ibug49", "muct68", "mediapipe468", "mediapipe478"):

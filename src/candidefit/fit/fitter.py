@@ -23,7 +23,7 @@ from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, me
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
-from candidefit.fit.setup import FitSetup, prepare
+from candidefit.fit.setup import FitSetup, prepare, ridge_weights
 from candidefit.fit.ties import unit_ties
 from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
@@ -191,6 +191,22 @@ def effective_lambda(f: np.ndarray, lambda_t: float, scale_invariant: bool = Tru
     return float(lambda_t) * rho2 / REFERENCE_RADIUS_PX ** 2
 
 
+def _action_preference_mask(model: CandideModel, experiment: Experiment) -> np.ndarray:
+    """The parameters ``[s, a]`` the experiment's action preference penalises (``lambda_a_units``;
+    None: every FAP unit); InputError naming ``lambda_a_units`` for an id the model lacks."""
+    ids = model.animation_unit_ids
+    units = experiment.lambda_a_units
+    if units is None:
+        units = tuple(u for u in ids if u.startswith("FAP"))
+    unknown = [u for u in units if u not in ids]
+    if unknown:
+        raise InputError(f"lambda_a_units: {', '.join(unknown)} not an action unit of the model",
+                         param="lambda_a_units")
+    mask = np.zeros(model.n_shape_units + len(ids), dtype=bool)
+    mask[[model.n_shape_units + ids.index(u) for u in units]] = True
+    return mask
+
+
 #: How many precomputations :func:`shared_precomputation` keeps (the most recently used).
 SETUP_CACHE_SIZE = 8
 
@@ -250,6 +266,7 @@ class Fitter:
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
+        self._preferred_against = _action_preference_mask(model, self.experiment)
         self._prepared: dict[bool, _Prepared] = {}
         setup = self.setup()
         self.method = setup.method
@@ -434,13 +451,17 @@ class Fitter:
             p0[:setup.n_shape] = fixed_shape
         # the face size for the scale-invariant prior weight: every given (finite) feature point
         lam = lam_s = 0.0
+        action_ridge = None
         if self.method.prior:
             given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
             if self.experiment.lambda_s:
                 lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
+            if self.experiment.lambda_a:
+                lam_a = effective_lambda(given, self.experiment.lambda_a, options.scale_invariant)
+                action_ridge = lam_a * ridge_weights(setup.basis, setup.free, self._preferred_against)
         return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
-                             self.experiment.lambda_floor, rho)
+                             self.experiment.lambda_floor, rho, action_ridge)
 
     def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
@@ -497,10 +518,12 @@ class Fitter:
 
 class Fitters:
     """The Fitters of one model (default: :func:`candidefit.model.lookup.load_model`) for many
-    (scheme, options) pairs, each made at its first use and kept."""
+    (scheme, options) pairs, each made at its first use and kept; ``experiment``: the research
+    settings of those that name none."""
 
-    def __init__(self, model: CandideModel | None = None):
+    def __init__(self, model: CandideModel | None = None, experiment: Experiment | None = None):
         self.model = load_model() if model is None else model
+        self.experiment = experiment
         self._fitters: dict[tuple, Fitter] = {}
 
     def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None, *,
@@ -509,6 +532,7 @@ class Fitters:
         if not isinstance(scheme, LandmarkScheme):
             scheme = get_scheme(scheme, self.model)
         opts = merge_options(options, overrides)
+        experiment = experiment if experiment is not None else self.experiment
         key = (scheme, opts, experiment)  # a scheme hashes and compares by its content (its fingerprint)
         fitter = self._fitters.get(key)
         if fitter is None:

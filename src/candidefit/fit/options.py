@@ -236,18 +236,31 @@ class Experiment:
     untied_units : bool
         Report the animation units as the procedure fitted them (the paper's reading), without
         tying the units the scheme cannot tell apart (:mod:`candidefit.fit.ties`).
+    lambda_a : float
+        Weight of the action preference ``λ_a·Σ_j (d_j·a_j)²`` over the units ``lambda_a_units``
+        (``d_j`` as for ``lambda_s``), scaled like ``λ_t``: motion they share with the other units
+        goes to those (docs/research/unit_semantics.md); methods with a prior only.
+    lambda_a_units : tuple of str, optional
+        Short ids of the units ``lambda_a`` penalises (None: every FAP unit).
     """
 
     lambda_floor: float | None = None
     lambda_s: float = 0.0
     hinge_weight: float | None = None
     untied_units: bool = False
+    lambda_a: float = 0.0
+    lambda_a_units: tuple[str, ...] | None = None
 
     def validated(self) -> Experiment:
         """The settings as floats; InputError naming the first bad one."""
         floor = None if self.lambda_floor is None else _number(self.lambda_floor, "lambda_floor")
         hinge = None if self.hinge_weight is None else _number(self.hinge_weight, "hinge_weight", math.inf, False)
-        return Experiment(floor, _number(self.lambda_s, "lambda_s"), hinge, bool(self.untied_units))
+        units = self.lambda_a_units
+        if units is not None and (isinstance(units, str) or not all(isinstance(u, str) for u in units)):
+            raise InputError(f"lambda_a_units must be a tuple of unit ids or None, got {units!r}",
+                             param="lambda_a_units")
+        return Experiment(floor, _number(self.lambda_s, "lambda_s"), hinge, bool(self.untied_units),
+                          _number(self.lambda_a, "lambda_a"), None if units is None else tuple(units))
 
 
 def _number(value, name: str, hi: float = LAMBDA_T_MAX, closed: bool = True) -> float:

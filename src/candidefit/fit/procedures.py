@@ -61,6 +61,16 @@ class Problem:
     lambda_s: float = 0.0
     lambda_floor: float | None = None
     rho: float = math.nan
+    #: the action preference's effective weights ``λ_a·d_j²`` per free parameter (None: none)
+    action_ridge: np.ndarray | None = None
+
+    def ridge_weights(self) -> np.ndarray | None:
+        """``ρ_j`` of the ridge ``Σ_j ρ_j·p_j²`` per free parameter: the shape ridge's ``λ_s·d_j²``
+        plus the action preference's (None: neither)."""
+        w = self.lambda_s * self.setup.shape_ridge_weights if self.lambda_s else None
+        if self.action_ridge is not None:
+            w = self.action_ridge if w is None else w + self.action_ridge
+        return w
 
 
 @dataclass
@@ -94,7 +104,7 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
-    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, lambda_s=pb.lambda_s,
+    solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, ridge=pb.ridge_weights(),
                      contour=rematch and dynamic)
     return solver, corr, dynamic
 

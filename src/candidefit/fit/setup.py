@@ -146,15 +146,16 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                     outline_columns=vertex_columns(on_outline[5]),
-                    shape_ridge_weights=_shape_ridge_weights(basis, free, ks),
+                    shape_ridge_weights=ridge_weights(basis, free, np.arange(basis.shape[2]) < ks),
                     edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t)
 
 
-def _shape_ridge_weights(basis: np.ndarray, free: np.ndarray, n_shape: int) -> np.ndarray:
-    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free shape parameters, 0 for the others: the
-    weights of the shape ridge ``λ_s·Σ_j (d_j·s_j)²``."""
+def ridge_weights(basis: np.ndarray, free: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free parameters where ``chosen`` (a mask over every
+    parameter) is set, 0 for the others: the weights of a ridge ``λ·Σ_j (d_j·p_j)²`` (the shape
+    ridge, the action preference of :class:`~candidefit.fit.options.Experiment`)."""
     d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
-    return np.ascontiguousarray(np.where(free < n_shape, d2, 0.0))
+    return np.ascontiguousarray(np.where(chosen[free], d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:

@@ -42,14 +42,15 @@ _MAX_TRIES = 8
 # ------------------------------------------------------------------------------------------
 
 class _Solver:
-    """Minimises Eq. 10 (plus the shape ridge ``λ_s·Σ_j d_j²·s_j²`` when ``lambda_s > 0``): each outer
+    """Minimises Eq. 10 (plus the ridge ``Σ_j ρ_j·p_j²``, ``ridge`` = ρ per free parameter, e.g. the
+    shape ridge ``λ_s·d_j²``; methods with a prior only): each outer
     iteration linearises landmarks and prior, forms ``H = JᵀJ``, ``g = Jᵀr`` and solves the blocks (the
     subsets ``U_k``, each with the camera) in turn (block Gauss–Seidel), keeping a step only if the cost
     falls (else ``μ`` ×10).
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, lambda_s: float = 0.0, contour: bool = False):
+                 prior: PriorTerm | None = None, *, ridge: np.ndarray | None = None, contour: bool = False):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = np.ascontiguousarray(f, dtype=float)
@@ -60,11 +61,10 @@ class _Solver:
         self.mu = _MU0
         self.last_cost = float("nan")
         self._prior_args = self.term.arrays(setup.prior_columns)  # the prior as the kernels take it
-        #: the shape ridge's weights ρ_j = λ_s·d_j² per free parameter and the values it pulls to
-        #: (None: no ridge)
+        #: the ridge's weights ρ_j per free parameter and the values it pulls to (None: no ridge)
         self.ridge: tuple[np.ndarray, np.ndarray] | None = None
-        if lambda_s and setup.method.prior:
-            self.ridge = (float(lambda_s) * setup.shape_ridge_weights, np.zeros(setup.free.size))
+        if ridge is not None and setup.method.prior:
+            self.ridge = (np.ascontiguousarray(ridge, dtype=float), np.zeros(setup.free.size))
         #: the ridge as the fused kernel takes it (empty arrays: none)
         self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
         idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
@@ -104,7 +104,7 @@ class _Solver:
         return self.X, self.B_free, self.rcols, self.rn
 
     def ridge_value(self, p_free: np.ndarray) -> float:
-        """The shape ridge ``Σ_j ρ_j·s_j²`` at the free parameters ``p_free`` (0 without ridge)."""
+        """The ridge ``Σ_j ρ_j·p_j²`` at the free parameters ``p_free`` (0 without ridge)."""
         return shape_ridge_value(p_free, *self.ridge) if self.ridge is not None else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
@@ -145,7 +145,7 @@ class _Solver:
         return float(np.vdot(d, d))
 
     def cost(self) -> float:
-        """Eq. 10 at the current state (with the shape ridge, if any)."""
+        """Eq. 10 at the current state (with the ridge, if any)."""
         c = self.landmark_cost() + self.r_value
         return c + self.lam * self.g_value if self.lam else c
 

@@ -80,8 +80,9 @@ def raw_variances(pb: Problem, normal: NormalMatrices | None) -> np.ndarray:
         return var
     J, r, nc = normal.J, normal.r, normal.nc
     H = normal.data + normal.prior
-    if pb.lambda_s:
-        H[nc:, nc:] += np.diag(pb.lambda_s * setup.shape_ridge_weights)
+    ridge = pb.ridge_weights()
+    if ridge is not None:
+        H[nc:, nc:] += np.diag(ridge)
     parts = _inverse_parts(H, J)
     if parts is None:
         return var

@@ -16,7 +16,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
-from candidefit.fit.options import FitOptions, merge_options
+from candidefit.fit.options import Experiment, FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
@@ -189,6 +189,7 @@ def track_video(
     progress: Callable[[int, int | None], None] | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
     frames=None,
+    experiment: Experiment | None = None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
@@ -198,7 +199,8 @@ def track_video(
     :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
     (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
     ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
-    only names the run. Interrupted (KeyboardInterrupt, or SIGTERM inside
+    only names the run; ``experiment``: research settings of every fit (not a user option).
+    Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
     missing, corrupt or empty video, one without a face in any frame, bad options, an output
@@ -227,7 +229,7 @@ def track_video(
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
-        loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model))
+        loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model), experiment)
         out = None
         try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
             out = _TrackWriter(video, out_dir, stem, fps, model, track)
@@ -295,7 +297,7 @@ class _FrameLoop:
     frames rejected or re-detected, and the seconds per stage."""
 
     def __init__(self, detector, model: CandideModel, options: FitOptions, policy: RedetectionPolicy,
-                 track: TrackOptions, identity=None) -> None:
+                 track: TrackOptions, identity=None, experiment: Experiment | None = None) -> None:
         self.detector, self.model, self.options, self.policy = detector, model, options, policy
         self.smoother = ExponentialSmoother(track.smooth) if track.smooth is not None else None
         self.warm_start, self.min_score = track.warm_start, track.min_score
@@ -310,7 +312,7 @@ class _FrameLoop:
         self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
-        self.fitters = Fitters(model)  # one precomputed setup for all frames
+        self.fitters = Fitters(model, experiment)  # one precomputed setup for all frames
         self.rejected: list[tuple[int, str]] = []
         self.redetected: list[tuple[int, str]] = []
         self.stages = {"detection": 0.0, "landmarks": 0.0, "fit": 0.0, "total": 0.0}
