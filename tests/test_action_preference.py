@@ -28,22 +28,30 @@ def _lam(f, lam):
     return effective_lambda(f[np.isfinite(f).all(axis=1)], lam)
 
 
+def _fap_weights(model, pb, lam):
+    ks, free = model.n_shape_units, pb.setup.free
+    is_fap = np.array([j >= ks and model.animation_unit_ids[j - ks].startswith("FAP") for j in free])
+    return np.where(is_fap, lam * _d2(model)[free], 0.0), is_fap
+
+
 def test_weights_are_lambda_times_squared_displacements_on_the_faps(model):
-    """Problem.action_ridge = λ_a (effective: face size) · d_j² on the free FAP units, 0 on the
-    shape and the AUVs; with λ_s too the solver's ridge is the sum of both ridges."""
-    ks = model.n_shape_units
-    _, f, pb = _problem(model, Experiment(lambda_a=100.0))
-    free = pb.setup.free
-    is_fap = np.array([free_j >= ks and model.animation_unit_ids[free_j - ks].startswith("FAP") for free_j in free])
-    lam = _lam(f, 100.0)
-    np.testing.assert_allclose(pb.action_ridge, np.where(is_fap, lam * _d2(model)[free], 0.0), rtol=1e-13)
-    assert np.count_nonzero(pb.action_ridge) == np.count_nonzero(is_fap) > 20
-    np.testing.assert_array_equal(pb.ridge_weights(), pb.action_ridge)
+    """Problem.ridge_weights() = λ_a (effective: face size) · d_j² on the free FAP units, 0 on the
+    shape and the AUVs, for the problem's setup (also the shape-free setup of the standard errors);
+    with λ_s too the ridge is the sum of both ridges."""
+    from dataclasses import replace
+
+    fitter, f, pb = _problem(model, Experiment(lambda_a=100.0))
+    want, is_fap = _fap_weights(model, pb, _lam(f, 100.0))
+    np.testing.assert_allclose(pb.ridge_weights(), want, rtol=1e-13)
+    assert np.count_nonzero(want) == np.count_nonzero(is_fap) > 20
+    held = replace(pb, setup=fitter._prepared_for(True).setup)  # the tracking's held shape
+    assert held.setup.free.size < pb.setup.free.size
+    np.testing.assert_allclose(held.ridge_weights(), _fap_weights(model, held, _lam(f, 100.0))[0], rtol=1e-13)
     _, _, both = _problem(model, Experiment(lambda_a=100.0, lambda_s=50.0))
-    np.testing.assert_allclose(both.ridge_weights(), both.action_ridge + both.lambda_s * both.setup.shape_ridge_weights,
-                               rtol=1e-15)
+    np.testing.assert_allclose(both.ridge_weights(), want + both.lambda_s * both.setup.shape_ridge_weights,
+                               rtol=1e-13)
     _, _, pb0 = _problem(model, None)
-    assert pb0.action_ridge is None and pb0.ridge_weights() is None
+    assert pb0.lambda_a == 0.0 and pb0.ridge_weights() is None
 
 
 def test_chosen_units_only(model):
@@ -51,7 +59,7 @@ def test_chosen_units_only(model):
     ks = model.n_shape_units
     _, _, pb = _problem(model, Experiment(lambda_a=10.0, lambda_a_units=("AUV7", "FAP3")))
     free = pb.setup.free
-    named = [model.animation_unit_ids[j - ks] for j in free[pb.action_ridge > 0]]
+    named = [model.animation_unit_ids[j - ks] for j in free[pb.ridge_weights() > 0]]
     assert named == ["FAP3"]  # AUV7 is tied (held at 0, not free) on ibug68
     with pytest.raises(InputError, match="lambda_a_units: AUV99 not an action unit") as e:
         Fitter(model, "ibug68", experiment=Experiment(lambda_a=1.0, lambda_a_units=("AUV99",)))
@@ -109,6 +117,9 @@ def test_preference_moves_motion_off_the_faps_and_zero_is_the_default(model):
     base = Fitter(model, "ibug68").fit(fs[1], IMAGE_SIZE)
     zero = Fitter(model, "ibug68", experiment=Experiment(lambda_a=0.0)).fit(fs[1], IMAGE_SIZE)
     np.testing.assert_array_equal(zero.parameters.a, base.parameters.a)
+    held = Fitter(model, "ibug68", experiment=Experiment(lambda_a=1e3)).fit(fs[1], IMAGE_SIZE,
+                                                                           fixed_shape=np.zeros(model.n_shape_units))
+    assert np.isfinite(held.parameters.standard_errors["AUV6"])  # the SE's shape-free setup has its own ridge
     fitters = Fitters(model, Experiment(lambda_a=1e3))
     assert fitters.get("ibug68").experiment.lambda_a == 1e3
     assert fitters.get("ibug68", experiment=Experiment()).experiment.lambda_a == 0.0

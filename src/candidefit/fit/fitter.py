@@ -23,7 +23,7 @@ from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, me
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
-from candidefit.fit.setup import FitSetup, prepare, ridge_weights
+from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
 from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
@@ -451,7 +451,7 @@ class Fitter:
             p0[:setup.n_shape] = fixed_shape
         # the face size for the scale-invariant prior weight: every given (finite) feature point
         lam = lam_s = 0.0
-        action_ridge = None
+        lam_a = 0.0
         if self.method.prior:
             given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
             lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
@@ -459,9 +459,8 @@ class Fitter:
                 lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
             if self.experiment.lambda_a:
                 lam_a = effective_lambda(given, self.experiment.lambda_a, options.scale_invariant)
-                action_ridge = lam_a * ridge_weights(setup.basis, setup.free, self._preferred_against)
         return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
-                             self.experiment.lambda_floor, rho, action_ridge)
+                             self.experiment.lambda_floor, rho, lam_a, self._preferred_against)
 
     def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the

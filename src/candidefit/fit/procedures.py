@@ -18,7 +18,7 @@ from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
-from candidefit.fit.setup import FitSetup, block_columns
+from candidefit.fit.setup import FitSetup, block_columns, ridge_weights
 from candidefit.fit.solver import _Solver
 from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
@@ -61,15 +61,17 @@ class Problem:
     lambda_s: float = 0.0
     lambda_floor: float | None = None
     rho: float = math.nan
-    #: the action preference's effective weights ``λ_a·d_j²`` per free parameter (None: none)
-    action_ridge: np.ndarray | None = None
+    #: the action preference's effective ``λ_a`` and the parameters ``[s, a]`` it penalises (a mask)
+    lambda_a: float = 0.0
+    preferred_against: np.ndarray | None = None
 
     def ridge_weights(self) -> np.ndarray | None:
-        """``ρ_j`` of the ridge ``Σ_j ρ_j·p_j²`` per free parameter: the shape ridge's ``λ_s·d_j²``
-        plus the action preference's (None: neither)."""
+        """``ρ_j`` of the ridge ``Σ_j ρ_j·p_j²`` per free parameter of the setup: the shape ridge's
+        ``λ_s·d_j²`` plus the action preference's ``λ_a·d_j²`` (None: neither)."""
         w = self.lambda_s * self.setup.shape_ridge_weights if self.lambda_s else None
-        if self.action_ridge is not None:
-            w = self.action_ridge if w is None else w + self.action_ridge
+        if self.lambda_a and self.preferred_against is not None:
+            a = self.lambda_a * ridge_weights(self.setup.basis, self.setup.free, self.preferred_against)
+            w = a if w is None else w + a
         return w
 
 
