@@ -71,8 +71,10 @@ def summary(out: dict) -> dict:
             "muct_fit": out["muct"]["reported_fit"], "wall_time_s": out["wall_time_s"]}
 
 
-def still_face(model, experiment: Experiment | None, detector: str, photo: str, n: int = 100) -> float:
-    """tests/test_uncertainty.py's ``_still_tracks`` with ``experiment``: the largest z."""
+def still_face(model, experiment: Experiment | None, detector: str, photo: str, n: int = 100) -> tuple[float, float]:
+    """tests/test_uncertainty.py's ``_still_tracks`` with ``experiment``: the largest z in the cold
+    fit's SE (the check), and in the SE of today's default cold fit over the units it determines
+    (with ``lambda_a`` the penalised units' SE shrinks: the penalty counts as information)."""
     import cv2
 
     from candidefit.photo.detectors import make_detector
@@ -81,24 +83,28 @@ def still_face(model, experiment: Experiment | None, detector: str, photo: str, 
 
     img = cv2.imread(str(shared_dir() / "images" / photo))
     img = cv2.resize(img, (640, round(img.shape[0] * 640 / img.shape[1])), interpolation=cv2.INTER_AREA)
+    runs = ((True, experiment), (False, experiment), (False, None))
+    faces: dict[int, list] = {k: [] for k in range(len(runs))}
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp) / "still.avi"
         vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (img.shape[1], img.shape[0]))
         for _ in range(n):
             vw.write(img)
         vw.release()
-        faces: dict[bool, list] = {True: [], False: []}
-        for warm in (True, False):
-            track_video(video, make_detector(detector, tracking=True), Path(tmp) / str(warm), model=model,
-                        track=TrackOptions(write_video=False, warm_start=warm), experiment=experiment,
-                        on_frame=lambda k, face, w=warm: faces[w].append(face.result))
-    z = 0.0
-    for w, c in zip(faces[True], faces[False], strict=True):
+        for k, (warm, exp) in enumerate(runs if experiment is not None else runs[:2]):
+            track_video(video, make_detector(detector, tracking=True), Path(tmp) / str(k), model=model,
+                        track=TrackOptions(write_video=False, warm_start=warm), experiment=exp,
+                        on_frame=lambda i, face, k=k: faces[k].append(face.result))
+    if not faces[2]:
+        faces[2] = faces[1]
+    z = [0.0, 0.0]
+    for w, c, d in zip(faces[0], faces[1], faces[2], strict=True):
         p, q = w.parameters, c.parameters
-        keep = np.isfinite(q.se) & ~np.isin(q.shape_ids + q.animation_ids, q.undetermined)
-        z = max(z, float(np.max(np.where(keep, np.abs(np.r_[p.s, p.a] - np.r_[q.s, q.a]) / np.where(keep, q.se, 1.0),
-                                         0.0))))
-    return z
+        diff = np.abs(np.r_[p.s, p.a] - np.r_[q.s, q.a])
+        for i, ref in enumerate((q, d.parameters)):
+            keep = np.isfinite(ref.se) & ~np.isin(ref.shape_ids + ref.animation_ids, ref.undetermined)
+            z[i] = max(z[i], float(np.max(np.where(keep, diff / np.where(keep, ref.se, 1.0), 0.0))))
+    return round(z[0], 2), round(z[1], 2)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         row = {"lambda_a": lam, "units": args.units if lam else "default",
                **summary(run_semantics(model, args.faces, experiment=exp))}
         if args.still:
-            row["still_se"] = {f"{photo}/{det}": round(still_face(model, exp, det, photo), 2)
+            row["still_se"] = {f"{photo}/{det}": still_face(model, exp, det, photo)
                                for det in ("dlib", "mediapipe") for photo in STILL_PHOTOS}
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
