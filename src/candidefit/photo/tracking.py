@@ -189,7 +189,6 @@ def track_video(
     progress: Callable[[int, int | None], None] | None = None,
     on_frame: Callable[[int, FaceFit | None], None] | None = None,
     frames=None,
-    experiment: Experiment | None = None,
     **fit_kwargs,
 ) -> TrackResult:
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
@@ -199,7 +198,8 @@ def track_video(
     :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
     (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
     ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
-    only names the run; ``experiment``: research settings of every fit (not a user option).
+    only names the run; ``fit_kwargs`` may also hold ``experiment``, research settings of every
+    fit (:class:`~candidefit.fit.options.Experiment`, not a user option).
     Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
@@ -211,6 +211,7 @@ def track_video(
     from candidefit.photo.imaging import iter_video_frames
 
     model = model if model is not None else load_model()
+    experiment = fit_kwargs.pop("experiment", None)
     opts = merge_options(options, fit_kwargs)
     if track is not None and not isinstance(track, TrackOptions):
         raise InputError(f"track must be a TrackOptions, e.g. TrackOptions(max_frames=5), got {type(track).__name__}",
