@@ -141,14 +141,38 @@ def test_read_track_table_bad_input(model, tmp_path):
     with pytest.raises(InputError, match=r"s\.csv:2: 3 cells for 100 columns"):
         read_track_table(_write_table(tmp_path / "s.csv", cols, [["1", "2", "3"]]), model)
     (tmp_path / "e.csv").write_bytes(b"")
-    with pytest.raises(InputError, match=r"e\.csv:1: empty file"):
+    with pytest.raises(InputError, match=r"e\.csv: not a candidefit track table: the file is empty$"):
         read_track_table(tmp_path / "e.csv", model)
     (tmp_path / "u.csv").write_bytes(b"\xff\xfe")
     with pytest.raises(InputError, match=r"u\.csv: not a UTF-8 text file"):
         read_track_table(tmp_path / "u.csv", model)
-    # a Parquet table (by its name or its magic bytes): one line naming the CSV beside it
-    for name, tail in (("v_track.parquet", ", v_track.csv beside it"), ("w_track.csv", "")):
+    # broken given: bad rows are read as far as they can be and their lines listed
+    faceless = list(good)
+    faceless[cols.index("face_found")] = "True"  # a face without its units
+    broken: list[int] = []
+    rows = read_track_table(_write_table(tmp_path / "r.csv", cols, [good, bad, ["1", "2"], faceless]), model, broken)
+    assert broken == [3, 4, 5] and len(rows) == 4 and rows[0]["face_found"] is False
+    assert rows[1]["face_found"] is None and rows[2]["frame"] == 1 and rows[2]["time_s"] == 2.0
+    assert rows[2]["face_found"] is None and math.isnan(rows[2]["yaw_deg"]) and rows[3]["face_found"] is True
+    # a Parquet table (by its name or its magic bytes) that is not one: one line
+    for name in ("v_track.parquet", "w_track.csv"):
         (tmp_path / name).write_bytes(b"PAR1" + b"\0" * 8)
-        with pytest.raises(InputError) as info:
+        with pytest.raises(InputError, match=r"^[^\n]*" + name + ": not a Parquet table: [^\n]+$"):
             read_track_table(tmp_path / name, model)
-        assert str(info.value) == f"{tmp_path / name}: a Parquet table: this reads the CSV track table{tail}"
+
+
+def test_read_track_table_reads_the_parquet_beside_the_csv(model, tmp_path, monkeypatch):
+    import sys
+
+    from candidefit.io.tablefiles import write_table
+    from candidefit.photo.rows import frame_row, table_columns
+
+    pytest.importorskip("pyarrow", reason="the Parquet table needs pyarrow")
+    rows = [frame_row(model, k, k / 10, None) for k in range(3)]
+    csv_path, parquet = write_table(rows, table_columns(model), tmp_path / "t_track.csv")
+    from_csv, from_parquet = read_track_table(csv_path, model), read_track_table(parquet, model)
+    assert len(from_parquet) == 3 and [r["frame"] for r in from_parquet] == [0, 1, 2]
+    assert str(from_parquet) == str(from_csv)  # the same values (NaN alike)
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    with pytest.raises(InputError, match=r"needs pyarrow: pip install 'candidefit\[parquet\]'"):
+        read_track_table(parquet, model)

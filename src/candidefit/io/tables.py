@@ -158,39 +158,65 @@ def _parse_cell(column: str, text: str, path: Path, line: int) -> Any:
         raise InputError(f"column {column}: bad value {shown!r}", path, line) from None
 
 
-def read_track_table(path: str | Path, model: CandideModel) -> list[dict[str, Any]]:
-    """Read a track table CSV (long or short names) back into rows keyed by the long names, valued as
-    :func:`candidefit.photo.rows.frame_row` makes them (the ``_se`` and ``warnings`` columns where the
-    table has them); InputError naming the file (and line) for anything malformed or of another model,
-    and for a Parquet table (naming the CSV beside it)."""
-    path = Path(path)
+def _table_cells(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """The header and the non-blank rows ``(line, cells)`` of a track table; a Parquet table's rows
+    numbered from 1, its cells as CSV text."""
     data = read_regular_file(path, TRACK_TABLE_MAX_BYTES, "track table")
     if data[:4] == b"PAR1" or path.suffix.lower() == ".parquet":
-        beside = f", {path.with_suffix('.csv').name} beside it" if path.suffix.lower() != ".csv" else ""
-        raise InputError(f"a Parquet table: this reads the CSV track table{beside}", path)
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise InputError("reading a Parquet track table needs pyarrow: pip install 'candidefit[parquet]' "
+                             "(or view the NAME_track.csv beside it)", path) from None
+        try:
+            table = pq.read_table(pa.BufferReader(data))
+        except (pa.ArrowException, OSError, ValueError) as exc:
+            raise InputError(f"not a Parquet table: {str(exc).splitlines()[0] if str(exc) else exc}", path) from None
+        columns = [table.column(k).to_pylist() for k in range(table.num_columns)]
+        return [str(c) for c in table.column_names], [
+            (k + 1, ["" if v is None else str(v) for v in cells]) for k, cells in enumerate(zip(*columns, strict=True))]
     try:
-        text = data.decode("utf-8")
+        rows = list(csv.reader(io.StringIO(data.decode("utf-8-sig"))))
     except UnicodeDecodeError:
         raise InputError("not a UTF-8 text file", path) from None
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
-    if not header:
-        raise InputError("empty file: no header row", path, 1)
-    header = current_header(header)
+    except csv.Error as exc:
+        raise InputError(f"not a CSV table: {exc}", path) from None
+    if not rows:
+        raise InputError("not a candidefit track table: the file is empty", path)
+    return rows[0], [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
+
+
+def read_track_table(path: str | Path, model: CandideModel, broken: list[int] | None = None) -> list[dict[str, Any]]:
+    """Read a track table (CSV, or Parquet with pyarrow; long or short names) back into rows keyed by
+    the long names, valued as :func:`candidefit.photo.rows.frame_row` makes them (the ``_se`` and
+    ``warnings`` columns where the table has them); InputError naming the file (and line) for anything
+    malformed or of another model.
+
+    broken: when a list, a row that is ragged, holds a cell that is not a value of its column or a
+    face without its units is read as far as it can be and its line (Parquet: row number) appended."""
+    path = Path(path)
+    header, body = _table_cells(path)
+    header = current_header([h.strip() for h in header])
     naming = check_columns(header, model, path)
-    long_of = {short: long for long, short in short_column_names(model).items()} if naming == "short" else None
+    long_of = {short: long for long, short in short_column_names(model).items()} if naming == "short" else {}
     columns = long_columns(model) + [c for c in header if c.endswith("_se") or c == "warnings"]  # newer tables
-    known = set(columns)
+    names = [long_of.get(c, c) for c in header]
+    units = columns[len(BASE_COLUMNS):len(BASE_COLUMNS) + model.n_shape_units + model.n_animation_units]
     rows: list[dict[str, Any]] = []
-    for line, cells in enumerate(reader, start=2):
-        if not cells:
-            continue
-        if len(cells) != len(header):
+    for line, cells in body:
+        bad = len(cells) != len(header)
+        if bad and broken is None:
             raise InputError(f"{len(cells)} cells for {len(header)} columns", path, line)
-        row: dict[str, Any] = {}
-        for column, cell in zip(header, cells, strict=True):
-            name = column if long_of is None else long_of.get(column, column)
-            if name in known:  # other columns are left out
-                row[name] = _parse_cell(name, cell, path, line)
-        rows.append({c: row[c] for c in columns})
+        text, row = dict(zip(names, cells, strict=False)), {}
+        for c in columns:
+            try:
+                row[c] = _parse_cell(c, text.get(c, ""), path, line)
+            except InputError:
+                if broken is None:
+                    raise
+                row[c], bad = None if c in ("frame", "e_flip", *_BOOL_COLUMNS) else math.nan, True
+        if broken is not None and (bad or row["face_found"] and any(not math.isfinite(row[u]) for u in units)):
+            broken.append(line)
+        rows.append(row)
     return rows

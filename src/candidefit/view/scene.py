@@ -4,8 +4,6 @@ Unreadable rows are shown as far as they can be read and counted in one note."""
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,7 +25,7 @@ from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_o
 __all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background", "READERS",
            "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
-#: Largest result JSON or track CSV read (bytes).
+#: Largest result JSON or track manifest read (bytes).
 MAX_INPUT_BYTES = 256 * 1024 * 1024
 #: The photo (or video frame) is scaled down to at most this many pixels on its longer side.
 MAX_BACKGROUND_SIDE = 1280
@@ -183,61 +181,6 @@ def _beside(path: Path, name: str) -> Path | None:
 
 # --- the track table ------------------------------------------------------------------------
 
-#: The long column (:func:`candidefit.io.tables.long_columns`) of each quantity the viewer reads.
-_TRACK_COLUMNS = {"frame": "frame", "time_s": "time_s", "face_found": "face_found",
-                  "yaw": "yaw_deg", "pitch": "pitch_deg", "roll": "roll_deg", "tx": "tx", "ty": "ty", "tz": "tz",
-                  "focal": "scale_or_focal", "e_flip": "e_flip", "error_px": "reprojection_rmse_px"}
-
-
-def _column_indices(header: Sequence[str], model: CandideModel, path: Path) -> dict[str, int]:
-    """The header's index of each quantity read (:data:`_TRACK_COLUMNS`; ``s{k}``, ``a{k}``), long or
-    short names (InputError naming the missing ones)."""
-    from candidefit.io.tables import check_columns, current_header, long_columns, short_column_names
-
-    header = current_header(header)  # (an older short table's pose_R* names)
-    naming = check_columns(header, model, path)
-    names = short_column_names(model) if naming == "short" else {c: c for c in long_columns(model)}
-    where = {name: k for k, name in enumerate(header)}
-    cols = {key: where[names[long]] for key, long in _TRACK_COLUMNS.items()}
-    cols.update({f"s{k}": where[names[f"shape:{n}"]] for k, n in enumerate(model.shape_unit_names)})
-    cols.update({f"a{k}": where[names[f"animation:{n}"]] for k, n in enumerate(model.animation_unit_names)})
-    cols.update({f"se{k}": where[c] for k, c in enumerate(se_columns(model)) if c in where})  # older: none
-    return cols
-
-
-_TRUE, _FALSE = ("true", "1", "yes"), ("false", "0", "no")
-
-
-def _flag(cell: Any) -> bool | None:
-    """A ``face_found`` cell (``True``/``False`` text or a Parquet bool) as a bool; None: unreadable."""
-    text = str(cell).strip().lower()
-    return True if text in _TRUE else False if text in _FALSE else None
-
-
-def _unreadable(cell: Any) -> bool:
-    """A cell that holds something but not a number (empty cells and NaN are missing values)."""
-    if cell is None or isinstance(cell, (int, float)) or not str(cell).strip():
-        return False
-    try:
-        float(cell)
-    except (TypeError, ValueError):
-        return True
-    return False
-
-
-def _row_is_broken(row: Sequence[Any], cols: Mapping[str, int], width: int, model: CandideModel) -> bool:
-    """A row of the wrong length, with a cell that is not a number (``face_found``: not a flag),
-    or of a face without its units."""
-    if len(row) != width:
-        return True
-    if _flag(row[cols["face_found"]]) is None:
-        return True
-    if any(_unreadable(row[k]) for key, k in cols.items() if key != "face_found"):
-        return True
-    units = [f"s{k}" for k in range(model.n_shape_units)] + [f"a{k}" for k in range(model.n_animation_units)]
-    return bool(_flag(row[cols["face_found"]])) and any(_finite(row[cols[u]]) is None for u in units)
-
-
 def _track_projection(rotation: np.ndarray, t: np.ndarray, focal: float,
                       image_size: tuple[int, int] | None) -> np.ndarray:
     """``K [R | t]`` of the head pose's pinhole camera: focal length ``focal``, principal point
@@ -247,96 +190,62 @@ def _track_projection(rotation: np.ndarray, t: np.ndarray, focal: float,
     return K @ np.hstack([rotation, t.reshape(3, 1)])
 
 
-def _track_frame(row: Sequence[Any], cols: Mapping[str, int], model: CandideModel, ranges: np.ndarray,
+def _track_frame(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray,
                  image_size: tuple[int, int] | None, index: int, image: int | None = None) -> ViewFrame:
     """One table row as a frame; ``ranges`` the units' typical ranges (:func:`_undetermined_of_row`)."""
-    def value(key: str) -> float | None:
-        k = cols.get(key)
-        return _finite(row[k]) if k is not None and k < len(row) else None
+    def value(column: str) -> float | None:
+        return _finite(row.get(column))
 
-    frame = value("frame")
-    label = f"frame {int(frame)}" if frame is not None else f"row {index + 1}"
-    s = np.array([value(f"s{k}") or 0.0 for k in range(model.n_shape_units)])
-    a = np.array([value(f"a{k}") or 0.0 for k in range(model.n_animation_units)])
-    found = cols["face_found"] < len(row) and bool(_flag(row[cols["face_found"]]))
-    pose = [x for x in (value(k) for k in ("yaw", "pitch", "roll", "tx", "ty", "tz", "focal")) if x is not None]
+    frame = row["frame"]
+    label = f"frame {frame}" if frame is not None else f"row {index + 1}"
+    s = np.array([value(f"shape:{n}") or 0.0 for n in model.shape_unit_names])
+    a = np.array([value(f"animation:{n}") or 0.0 for n in model.animation_unit_names])
+    found = bool(row["face_found"])
+    pose = [x for x in map(value, ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal"))
+            if x is not None]
     posed = found and len(pose) == 7 and pose[6] > 0
     rotation = rotation_from_euler(*pose[:3]) @ R_HEAD.T if posed else R_FRONTAL  # head angles (model.frame)
     projection = _track_projection(rotation, np.array(pose[3:6]), pose[6], image_size) if posed else None
-    e_flip = value("e_flip")
+    e_flip = row["e_flip"]
     return ViewFrame(s, a, projection, np.asarray(rotation, dtype=float),
                      (pose[0], pose[1], pose[2]) if posed else None,
                      int(e_flip) if found and e_flip is not None else None,
-                     value("error_px") if found else None, value("time_s"), label, image,
-                     _undetermined_of_row(value, model, ranges) if found else ())
+                     value("reprojection_rmse_px") if found else None, value("time_s"), label, image,
+                     _undetermined_of_row(row, model, ranges) if found else ())
 
 
-def _undetermined_of_row(value: Any, model: CandideModel, ranges: np.ndarray) -> tuple[str, ...]:
+def _undetermined_of_row(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray) -> tuple[str, ...]:
     """The short ids of the units whose ``_se`` cell exceeds their typical range ``ranges`` (the
     fit's rule, :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
     from candidefit.fit.uncertainty import undetermined
 
-    n = model.n_shape_units + model.n_animation_units
-    se = np.array([v if (v := value(f"se{k}")) is not None else np.nan for k in range(n)])
+    se = np.array([row.get(c, np.nan) for c in se_columns(model)], dtype=float)
     ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
     return tuple(ids[i] for i in undetermined(se, ranges))
-
-
-def _csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """The header and the non-empty rows ``(line, cells)`` of a track CSV."""
-    text = _read_text(path, "track table")
-    try:
-        rows = list(csv.reader(io.StringIO(text)))
-    except csv.Error as exc:
-        raise InputError(f"not a CSV table: {exc}", path) from None
-    if not rows:
-        raise InputError("not a candidefit track table: the file is empty", path)
-    return rows[0], [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
-
-
-def _parquet_rows(path: Path) -> tuple[list[str], list[tuple[int, list[Any]]]]:
-    """The header and the rows ``(row number from 1, cells)`` of a track Parquet file."""
-    from candidefit.util.files import read_regular_file
-
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        raise InputError("reading a Parquet track table needs pyarrow: pip install 'candidefit[parquet]' "
-                         "(or view the NAME_track.csv beside it)", path) from None
-    data = read_regular_file(path, MAX_INPUT_BYTES, "track table")
-    try:
-        table = pq.read_table(pa.BufferReader(data))
-    except (pa.ArrowException, OSError, ValueError) as exc:
-        raise InputError(f"not a Parquet table: {str(exc).splitlines()[0] if str(exc) else exc}", path) from None
-    header = [str(c) for c in table.column_names]
-    columns = [table.column(k).to_pylist() for k in range(table.num_columns)]
-    return header, [(k + 1, list(cells)) for k, cells in enumerate(zip(*columns, strict=True))]
 
 
 def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
     """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
     ``background`` (default the manifest's ``video``). InputError for another format, missing
     columns (a table of another model) or no frame rows."""
+    from candidefit.io.tables import read_track_table
+
     path = Path(path)
-    parquet = path.suffix.lower() == ".parquet"
-    header, body = _parquet_rows(path) if parquet else _csv_rows(path)
-    header = [h.strip() for h in header]
-    cols = _column_indices(header, model, path)
-    if not body:
+    broken: list[int] = []
+    rows = read_track_table(path, model, broken)
+    if not rows:
         raise InputError("the track table has no frame rows", path)
     notes: list[str] = []
-    broken = [place for place, r in body if _row_is_broken(r, cols, len(header), model)]
     if broken:
-        notes.append(f"{len(broken)} of {len(body)} rows are ragged or hold values that are not numbers (the first: "
-                     f"{'row' if parquet else 'line'} {broken[0]}); shown as far as they can be read (no pose: no "
-                     "mesh over the video)")
+        notes.append(f"{len(broken)} of {len(rows)} rows are ragged or hold values that are not numbers (the first: "
+                     f"{'row' if path.suffix.lower() == '.parquet' else 'line'} {broken[0]}); shown as far as they "
+                     "can be read (no pose: no mesh over the video)")
     strict = background is not None
     video, note = _track_video(path, model)
     if background is None:
         background = video
         notes.extend(note)
-    numbers = [_finite(r[cols["frame"]]) if cols["frame"] < len(r) else None for _, r in body]
+    numbers = [r["frame"] for r in rows]
     loaded = _load_background(background, notes, strict, lambda p: _track_images(p, numbers))
     images = loaded if isinstance(loaded, FrameImages) else None
     bg = images.first if images is not None else loaded
@@ -345,9 +254,8 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     from candidefit.fit.uncertainty import typical_ranges
 
     ranges = typical_ranges(model)  # once per table, not per row
-    frames = tuple(_track_frame(r, cols, model, ranges, image_size, k,
-                                None if images is None else image_of_row(images, n))
-                   for k, ((_, r), n) in enumerate(zip(body, numbers, strict=True)))
+    frames = tuple(_track_frame(r, model, ranges, image_size, k, None if images is None else image_of_row(images, n))
+                   for k, (r, n) in enumerate(zip(rows, numbers, strict=True)))
     if all(f.projection is None for f in frames):
         notes.append(f"none of the {len(frames)} rows has a face with a head pose: no mesh over the video")
     return Scene(shown_path(path.name), "track", frames, image_size, bg, tuple(notes), images)
