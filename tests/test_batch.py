@@ -345,7 +345,7 @@ def test_cli_json_interrupted_prints_the_partial_summary(scheduler, muct_slice, 
     assert rc == 130
     assert (d["complete"], d["interrupted_by"], d["output"], d["units"]) == (False, "SIGINT", str(tmp_path / "o"), 3)
     parts = list((tmp_path / "o").glob("input=*/part-*.parquet"))
-    assert len(parts) == 1 and d["faces"] == d["faces_run"] and d["faces"] + d["failures"] > 0
+    assert len(parts) == 1 == d["units_run"] and d["faces"] == d["faces_run"] and d["faces"] + d["failures"] > 0
     import pyarrow.parquet as pq
 
     rows = pq.read_table(parts[0]).to_pylist()

@@ -319,9 +319,11 @@ def test_track_holds_a_given_shape_from_the_first_frame(clip, model, tmp_path):
     res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
                       track=TrackOptions(max_frames=3, write_video=False, identity=shape))
     assert all(r["shape_fixed"] for r in res.rows) and np.array_equal(res.shape, shape)
-    with pytest.raises(InputError, match="identity must be 'joint', 'auto' or 14 finite shape parameters"):
-        track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
-                    track=TrackOptions(max_frames=1, identity="median"))
+    for bad in ("median", [1, 2], [np.nan] * 14):  # refused before the output folder is made
+        with pytest.raises(InputError, match="identity must be 'joint', 'auto' or 14 finite shape parameters"):
+            track_video(clip, DlibDetector(upsample=0), tmp_path / "new", model=model,
+                        track=TrackOptions(max_frames=1, identity=bad))
+        assert not (tmp_path / "new").exists()
 
 
 def test_parse_identity(model, tmp_path):

@@ -354,6 +354,7 @@ def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: f
     with suppress(Exception):  # a dataset not yet made or unreadable: the counts stay 0
         summary.faces, summary.failures, summary.failed = _count(job.out, sorted(dataset.done_keys(job.out)))
         summary.faces_run = _count(job.out, job.written)[0]
+        summary.units_run = len(job.written)  # the units this run wrote, not the ones it planned
     return _timed(summary, t0)
 
 

@@ -247,6 +247,7 @@ def track_video(
     for name, (hook, call) in hooks.items():
         if hook is not None and not callable(hook):
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
+    identity = _check_identity(track.identity, model)  # before the output folder is made
     policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
     if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
         policy = RedetectionPolicy(1)
@@ -257,7 +258,7 @@ def track_video(
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
-        loop = _FrameLoop(detector, model, opts, policy, track, _check_identity(track.identity, model), experiment)
+        loop = _FrameLoop(detector, model, opts, policy, track, identity, experiment)
         out = None
         try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
             out = _TrackWriter(video, out_dir, stem, fps, model, track)
