@@ -111,6 +111,7 @@ def test_fit_lambda_c_help_shows_the_default_that_subsets_shows(capsys):
 
 
 def test_fit_on_a_video_says_it_is_one_and_what_reads_it(shared_dir, tmp_path, capsys):
+    pytest.importorskip("dlib")  # without the detect extra, fit of any photo says to install it first
     from candidefit.errors import InputError
     from candidefit.photo.imaging import read_image
 
