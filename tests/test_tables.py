@@ -154,10 +154,14 @@ def test_read_track_table_bad_input(model, tmp_path):
     assert broken == [3, 4, 5] and len(rows) == 4 and rows[0]["face_found"] is False
     assert rows[1]["face_found"] is None and rows[2]["frame"] == 1 and rows[2]["time_s"] == 2.0
     assert rows[2]["face_found"] is None and math.isnan(rows[2]["yaw_deg"]) and rows[3]["face_found"] is True
-    # a Parquet table (by its name or its magic bytes) that is not one: one line
+    # a Parquet table (by its name or its magic bytes) that is not one: one line (without pyarrow:
+    # the line naming the extra, as the core-only install has it)
+    from importlib.util import find_spec
+
+    why = "not a Parquet table: " if find_spec("pyarrow") else "reading a Parquet track table needs pyarrow"
     for name in ("v_track.parquet", "w_track.csv"):
         (tmp_path / name).write_bytes(b"PAR1" + b"\0" * 8)
-        with pytest.raises(InputError, match=r"^[^\n]*" + name + ": not a Parquet table: [^\n]+$"):
+        with pytest.raises(InputError, match=r"^[^\n]*" + name + ": " + why + r"[^\n]+$"):
             read_track_table(tmp_path / name, model)
 
 
