@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["CandidefitError", "InputError", "FitError"]
+__all__ = ["CandidefitError", "InputError", "FitError", "whole_number"]
 
 
 class CandidefitError(Exception):
@@ -75,3 +75,21 @@ class InputError(CandidefitError, ValueError):
 
 class FitError(CandidefitError, RuntimeError):
     """A fit could not be carried out (e.g. degenerate landmark geometry)."""
+
+
+def whole_number(value, param: str, least: int = 1) -> int:
+    """``value`` as an int if it is a whole number >= ``least`` (a NumPy integer too, not a bool);
+    else the one InputError of a bad count, naming ``param``.
+
+    >>> whole_number(3, "faces")
+    3
+    >>> whole_number(0, "faces")
+    Traceback (most recent call last):
+    ...
+    candidefit.errors.InputError: faces must be a whole number >= 1, got 0
+    """
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < least:
+        raise InputError(f"{param} must be a whole number >= {least}, got {value!r}", param=param)
+    return int(value)

@@ -19,7 +19,7 @@ from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_uni
 from candidefit.batch.scheduler import check_scheduler
 from candidefit.batch.units import MuctChunk
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.paths import output_folder, shown_path
 
@@ -364,8 +364,8 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
     number or a ``max_pixels`` below 0."""
     for name, value in (("workers", workers), ("every", config.every), ("chunk_size", config.chunk_size),
                         ("video_chunk", config.video_chunk)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-            raise InputError(f"{name} must be a whole number >= 1, got {value!r}", param=name)
+        if value is not None:
+            whole_number(value, name)
     if config.min_score is not None:
         _real_option(config.min_score, "min_score")
     if isinstance(config.max_pixels, bool) or not isinstance(config.max_pixels, int) or config.max_pixels < 0:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.aflw_data import (
     AFLW_SETS,
     AflwFace,
@@ -65,8 +65,8 @@ class AflwConfig:
         if bad or not self.sets:
             raise InputError(f"landmarks must be pt3d68, reannotated or both, got {','.join(self.sets)!r}",
                              param="landmarks")
-        if self.faces is not None and not (isinstance(self.faces, int) and self.faces >= 1):
-            raise InputError(f"faces must be a whole number >= 1, got {self.faces!r}", param="faces")
+        if self.faces is not None:
+            whole_number(self.faces, "faces")
         check_jobs(self.jobs)
         from candidefit.util.paths import shared_dir
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     SyntheticGenerator,
@@ -107,10 +107,8 @@ class EvaluationConfig:
             raise InputError(f"data must be synthetic, real or muct, got {self.data!r}", param="data")
         if self.data == "muct":
             return self._validated_muct()
-        if not (isinstance(self.trials, (int, np.integer)) and self.trials >= 1):
-            raise InputError(f"trials must be a whole number >= 1, got {self.trials!r}", param="trials")
-        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
-            raise InputError(f"seed must be a whole number >= 0, got {self.seed!r}", param="seed")
+        whole_number(self.trials, "trials")
+        whole_number(self.seed, "seed", least=0)
         if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
             raise InputError(f"noise_px must be a finite number of pixels >= 0, got {self.noise_px}", param="noise_px")
         if self.landmarks not in ("ibug68", "all"):
@@ -155,8 +153,8 @@ class EvaluationConfig:
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
             raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}", param="subset")
-        if self.faces is not None and not (isinstance(self.faces, (int, np.integer)) and self.faces >= 1):
-            raise InputError(f"faces must be a whole number >= 1, got {self.faces!r}", param="faces")
+        if self.faces is not None:
+            whole_number(self.faces, "faces")
         muct = Path(self.muct) if self.muct is not None else default_muct_path()
         try:  # the check every reader of a user's file makes: missing, a FIFO, a folder ... refused at once
             check_regular_file(muct, LANDMARK_MAX_BYTES, "MUCT landmark")

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from candidefit.errors import whole_number
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
@@ -269,10 +270,8 @@ def _fit_figures(results: list[FitResult]) -> dict:
 
 def check_faces(faces: int | None) -> None:
     """InputError unless ``faces`` is None or a whole number >= 1 (``[:-5]`` would drop the last five)."""
-    from candidefit.errors import InputError
-
-    if faces is not None and (isinstance(faces, bool) or not isinstance(faces, (int, np.integer)) or faces < 1):
-        raise InputError(f"faces must be a whole number >= 1, got {faces!r}", param="faces")
+    if faces is not None:
+        whole_number(faces, "faces")
 
 
 def muct_semantics(model: CandideModel, faces: int | None = None,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.util.atomic import write_file
 from candidefit.util.files import check_regular_file
 from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _number, _read_text, _show
@@ -238,9 +238,8 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     """
     if not isinstance(path, (str, os.PathLike)):
         raise InputError(f"path must be a file path, got {path!r}", param="path")
-    if n_points is not None and (isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer))
-                                 or n_points < 1):
-        raise InputError(f"n_points must be a whole number >= 1, got {n_points!r}", param="n_points")
+    if n_points is not None:
+        whole_number(n_points, "n_points")
     path = check_regular_file(Path(path), None, "landmark")  # a folder or a missing file before its suffix
     ext = path.suffix.lower()
     if ext not in _READERS:

@@ -13,7 +13,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from typing import Any
 
-from candidefit.errors import CandidefitError, InputError
+from candidefit.errors import CandidefitError, whole_number
 
 __all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "usable_cpus",
            "chunk_size_for"]
@@ -81,11 +81,7 @@ def check_jobs(jobs: Any) -> int:
     >>> check_jobs(np.int64(3))
     3
     """
-    import numbers
-
-    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) or jobs < 1:
-        raise InputError(f"jobs must be a whole number >= 1, got {jobs!r}", param="jobs")
-    return int(jobs)
+    return whole_number(jobs, "jobs")
 
 
 def capped_jobs(jobs: Any, name: str = "jobs", warn: Callable[[str], None] | None = None) -> int:
