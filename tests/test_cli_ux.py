@@ -539,7 +539,7 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
     (["batch", "{pts}", "-o", "{tmp}/B", "--image-size", 0, 10],
      "--image-size must be two whole numbers (width, height) in [1, 1e+06] pixels, got 0 10"),
     (["track", "{tmp}/clip.mp4", "--smooth", 2], "--smooth must be in (0, 1], got 2.0"),
-    (["track", "{tmp}/clip.mp4", "--settle-frames", -3], "--settle-frames must be at least 1, got -3"),
+    (["track", "{tmp}/clip.mp4", "--settle-frames", -3], "--settle-frames must be a whole number >= 1, got -3"),
 ])
 def test_option_errors_name_the_flag_not_a_file(shared_dir, tmp_path, capsys, args, message):
     (tmp_path / "clip.mp4").write_text("not read: the options are checked first")

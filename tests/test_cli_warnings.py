@@ -158,8 +158,9 @@ def test_every_parameter_name_has_one_flag():
 def test_settle_frames_message_and_flag(tmp_path):
     with pytest.raises(InputError) as exc:
         candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path, track=TrackOptions(settle_frames=0))
-    assert exc.value.param == "settle_frames" and exc.value.message == "settle_frames must be at least 1, got 0"
-    assert cli_message(exc.value) == "--settle-frames must be at least 1, got 0"
+    assert exc.value.param == "settle_frames"
+    assert exc.value.message == "settle_frames must be a whole number >= 1, got 0"
+    assert cli_message(exc.value) == "--settle-frames must be a whole number >= 1, got 0"
     for bad in (0, -3):  # 0 and negative frames wrote an empty "complete" track
         with pytest.raises(InputError) as exc:
             candidefit.photo.tracking.track_video(tmp_path / "v.avi", None, tmp_path,

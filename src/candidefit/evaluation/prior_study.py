@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import whole_number
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
@@ -197,8 +197,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     configurations at a time: ``rows`` (the measures per configuration, with
     ``frontal_below_a6_wp``), the set sizes and the settings."""
     jobs = check_jobs(jobs)
-    if subject_step < 1 or trials < 1:
-        raise InputError("subject_step and trials must be at least 1")
+    subject_step, trials = whole_number(subject_step, "subject_step"), whole_number(trials, "trials")
     model = model if model is not None else load_model()
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()

@@ -4,7 +4,6 @@ writes the per-frame table, the overlay video and ``NAME_track.json`` as one out
 
 from __future__ import annotations
 
-import numbers
 import signal
 import time
 import warnings
@@ -15,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
 from candidefit.fit.result import FitResult
@@ -89,15 +88,9 @@ class TrackOptions:
         for flag in ("share_shape", "warm_start", "write_video", "openface", "gltf"):
             if not isinstance(getattr(self, flag), bool):
                 raise InputError(f"{flag} must be True or False, got {getattr(self, flag)!r}", param=flag)
-        for count, least, optional in (("settle_frames", 1, False), ("detect_every", 1, False),
-                                       ("max_frames", 1, True)):
-            value, none = getattr(self, count), " (None: every frame)" if optional else ""
-            if optional and value is None:
-                continue
-            if not _whole(value):
-                raise InputError(f"{count} must be a whole number{none}, got {value!r}", param=count)
-            if value < least:
-                raise InputError(f"{count} must be at least {least}{none}, got {value!r}", param=count)
+        for count in ("settle_frames", "detect_every", "max_frames"):
+            if not (count == "max_frames" and self.max_frames is None):  # None: every frame
+                whole_number(getattr(self, count), count)
         if self.columns not in TABLE_NAMINGS:
             raise InputError(f"columns must be {' or '.join(TABLE_NAMINGS)}, got {self.columns!r}", param="columns")
         for number in ("smooth", "min_score"):
@@ -113,11 +106,6 @@ class TrackOptions:
                                               and all(isinstance(k, str) for k in self.manifest)):
             raise InputError(f"manifest must be a dict of str keys or None, got {self.manifest!r}", param="manifest")
         return self
-
-
-def _whole(value) -> bool:
-    """Whether ``value`` is a whole number (an int, not a bool)."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, eq=False)
