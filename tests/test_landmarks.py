@@ -511,3 +511,27 @@ def test_a_csv_missing_an_index_names_it(tmp_path):
     with pytest.raises(InputError, match=r"many\.csv:2: point indices 0, 1, 2, 3, 4, \.\.\. missing: 10 points have "
                                          r"the indices 0\.\.9 \(0-based\), but this line has 10$"):
         read_landmarks(p)
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("idx,x,y\n1,3,4\n0,1,2\n", [[1, 2], [3, 4]]),  # an index column of another name, first: by position
+    ("id,x,y\n1,3,4\n0,1,2\n", [[1, 2], [3, 4]]),
+    ("x,y,z\n3,4,9\n1,2,8\n", [[3, 4], [1, 2]]),  # z is ignored
+    ("n,px,py\n1,3,4\n0,1,2\n", [[1, 2], [3, 4]]),  # no x, y names: index, x, y by position
+])
+def test_csv_header_columns(tmp_path, text, expected):
+    np.testing.assert_array_equal(read_landmarks(_write(tmp_path, "a.csv", text)), expected)
+
+
+@pytest.mark.parametrize("text, line, match", [
+    ("x,y,landmark\n3,4,1\n1,2,0\n", 1, "column 'landmark' is not x, y, z or the point index"),
+    ("id,x,y,score\n1,3,4,0.9\n0,1,2,0.8\n", 1, "column 'score' is not x, y, z"),
+    ("1.5x,2\n3,4\n5,6\n", 1, "coordinate '1.5x' is not a number"),  # a typo in the first row: data, not a header
+])
+def test_csv_header_errors_name_the_line(tmp_path, text, line, match):
+    """A column that could reorder the points, or a first row with a number in it, is never
+    taken silently as a header (it had dropped the row or ignored an index column)."""
+    p = _write(tmp_path, "a.csv", text)
+    with pytest.raises(InputError, match=match) as ei:
+        read_landmarks(p)
+    assert ei.value.line == line and ei.value.path == str(p)

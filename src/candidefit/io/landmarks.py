@@ -96,18 +96,9 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     xcol, ycol, icol, ncols = 0, 1, None, None
     first_ln, first = rows[0]
     first = [c.strip() for c in first]
-    if not all(_is_number(c) for c in first):  # a header line
-        names = [c.lower() for c in first]
-        if "x" in names and "y" in names:
-            xcol, ycol = names.index("x"), names.index("y")
-            icol = next((names.index(k) for k in ("index", "point", "i", "id") if k in names), None)
-        elif len(names) in (2, 3):
-            icol = 0 if len(names) == 3 else None
-            xcol, ycol = (1, 2) if icol == 0 else (0, 1)
-        else:
-            raise InputError(f"landmark CSV header must be 'x,y' or 'index,x,y', found {_show(','.join(first))}",
-                             path, first_ln)
-        ncols = len(names)
+    if not any(_is_number(c) for c in first):  # a header line (a row with a number in it is data)
+        xcol, ycol, icol = _header_columns([c.lower() for c in first], path, first_ln)
+        ncols = len(first)
         rows = rows[1:]
         if not rows:
             raise InputError("landmark CSV has a header but no points", path, first_ln)
@@ -131,6 +122,31 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         out = out[order]
         lns = [lns[k] for k in order]
     return out, lns
+
+
+#: The names a landmark CSV header may give its point index column.
+_INDEX_NAMES = ("index", "point", "i", "id")
+
+
+def _header_columns(names: list[str], path: Path, line: int) -> tuple[int, int, int | None]:
+    """The x, y and index (None: none) columns of a landmark CSV header: ``x,y``, ``index,x,y``
+    (the index also named point, i or id; an ignored ``z``), or 2 or 3 columns of other names
+    taken by position; InputError for a column it cannot place (an unknown index would reorder
+    the points)."""
+    if "x" not in names or "y" not in names:
+        if len(names) not in (2, 3):
+            raise InputError(f"landmark CSV header must be 'x,y' or 'index,x,y', found {_show(','.join(names))}",
+                             path, line)
+        return (1, 2, 0) if len(names) == 3 else (0, 1, None)
+    xcol, ycol = names.index("x"), names.index("y")
+    rest = [k for k, n in enumerate(names) if k not in (xcol, ycol) and n not in ("z", "")]
+    known = [k for k in rest if names[k] in _INDEX_NAMES]
+    if rest == [0] or (len(rest) == 1 and known):
+        return xcol, ycol, rest[0]
+    if rest:
+        raise InputError(f"landmark CSV header: column {_show(names[rest[-1]])} is not x, y, z or the point index "
+                         f"({', '.join(_INDEX_NAMES)}; or an index column first)", path, line)
+    return xcol, ycol, None
 
 
 def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
