@@ -154,6 +154,9 @@ def test_every_method_and_camera_fits_a_person(model, ibug, generator, kw):
 def test_no_usable_view_is_an_input_error(fitter):
     with pytest.raises(InputError, match="items must hold at least one view"):
         fitter.fit_person([])
+    with pytest.raises(InputError, match="^items must be an iterable of views, got int$") as e:
+        fitter.fit_person(5)
+    assert e.value.param == "items"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with pytest.raises(InputError, match="no view could be fitted: view 0: bad input"):

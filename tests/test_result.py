@@ -366,6 +366,14 @@ def test_from_dict_bad_input(model, fits):
         FitResult.from_dict({"faces": [d]}, model, face=1)
     with pytest.raises(InputError, match="must be a mapping"):
         FitResult.from_dict([d], model)
+    with pytest.raises(InputError, match="^bad value in the result's shape: could not convert string to float") as e:
+        FitResult.from_dict({**d, "shape": {**d["shape"], "Head height": "x"}}, model)
+    assert e.value.param == "d"
+    with pytest.raises(InputError, match=r"^the result's camera: P must have shape \(3, 4\), got \(1, 2\)$"):
+        FitResult.from_dict({**d, "camera": {**d["camera"], "matrix": [[1, 2]]}}, model)
+    with pytest.raises(InputError, match="^model must be a CandideModel, got str$") as e:
+        FitResult.from_dict(d, "x")  # type: ignore[arg-type]
+    assert e.value.param == "model"
 
 
 def test_from_a_file_written_by_candidefit_fit(model, shared_dir, tmp_path):

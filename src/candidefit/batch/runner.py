@@ -301,7 +301,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     unreachable scheduler (``param='scheduler'``), or the batch extra missing."""
     import warnings
 
-    from candidefit.model.lookup import load_model
+    from candidefit.model.lookup import given_model
 
     t0 = time.perf_counter()
     if not (_have("distributed") and _have("pyarrow") and _have("pandas")):
@@ -323,7 +323,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     if shown_path(out) != os.fspath(out):  # Arrow takes paths as UTF-8 text only
         raise InputError("the folder's name is not UTF-8, which Parquet (Arrow) cannot open; choose another",
                          str(out), param="out")
-    job = _Job(config, model if model is not None else load_model(), out, scheduler, workers,
+    job = _Job(config, given_model(model), out, scheduler, workers,
                hooks.progress or (lambda _done, _total: None), hooks.report or (lambda _msg: None), warn)
     summary = BatchSummary(output=str(out))
     try:

@@ -20,7 +20,7 @@ from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 from candidefit.util.workers import check_jobs, map_in_workers
 
 __all__ = ["StudyConfig", "PRIOR_SWEEPS", "CONTINUATIONS", "SHAPE_RIDGE", "SHAPE_RIDGE_SETTING", "REFERENCES",
@@ -198,7 +198,7 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     ``frontal_below_a6_wp``), the set sizes and the settings."""
     jobs = check_jobs(jobs)
     subject_step, trials = whole_number(subject_step, "subject_step"), whole_number(trials, "trials")
-    model = model if model is not None else load_model()
+    model = given_model(model)
     configs = list(configs) if configs is not None else study_configs()
     t0 = time.perf_counter()
     data = _StudyWorker(model, subject_step, trials, seed, muct_path, frontal)

@@ -29,7 +29,7 @@ from candidefit.fit.setup import prepare
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT
 from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 from candidefit.util.paths import shared_dir
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -515,7 +515,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
-    model = model if model is not None else load_model()
+    model = given_model(model)
     scheme = get_scheme(config.landmarks, model)
     configs = fit_configs(config)
     warnings_, _warn = collecting(warn)

@@ -28,7 +28,7 @@ from candidefit.fit.ties import unit_ties
 from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 
 if TYPE_CHECKING:
     from candidefit.fit.person import PersonFit
@@ -255,10 +255,7 @@ class Fitter:
 
     def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
                  options: FitOptions | None = None, *, experiment: Experiment | None = None, **overrides):
-        if model is None:
-            model = load_model()
-        elif not isinstance(model, CandideModel):
-            raise InputError(f"model must be a CandideModel, got {type(model).__name__}", param="model")
+        model = given_model(model)
         if not isinstance(scheme, LandmarkScheme):
             scheme = get_scheme(scheme, model)
         self.model = model
@@ -521,7 +518,7 @@ class Fitters:
     settings of those that name none."""
 
     def __init__(self, model: CandideModel | None = None, experiment: Experiment | None = None):
-        self.model = load_model() if model is None else model
+        self.model = given_model(model)
         self.experiment = experiment
         self._fitters: dict[tuple, Fitter] = {}
 

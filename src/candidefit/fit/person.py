@@ -326,7 +326,10 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     >>> all((r.parameters.s == person.shape).all() for r in person.results)
     True
     """
-    views = [_as_view(item, k) for k, item in enumerate(items)]
+    try:
+        views = [_as_view(item, k) for k, item in enumerate(items)]
+    except TypeError:
+        raise InputError(f"items must be an iterable of views, got {type(items).__name__}", param="items") from None
     if not views:
         raise InputError("items must hold at least one view", param="items")
     made = _fitters_for(fitter, views)

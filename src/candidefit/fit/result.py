@@ -266,11 +266,9 @@ class FitResult:
 
     def _glb_bytes(self, model: CandideModel | None) -> bytes:
         from candidefit.io import gltf
+        from candidefit.model.lookup import given_model
 
-        if model is None:
-            from candidefit.model.lookup import load_model
-
-            model = load_model()
+        model = given_model(model)
         p = self.parameters
         if (p.shape_names != model.shape_unit_names or p.animation_names != model.animation_unit_names
                 or self.mesh.v_hat.shape != model.vertices.shape
@@ -326,11 +324,9 @@ class FitResult:
         InputError
             A missing key, a bad value, a face index out of range, another model (naming the key).
         """
-        d = _face_dict(d, face)
-        if model is None:
-            from candidefit.model.lookup import load_model
+        from candidefit.model.lookup import given_model
 
-            model = load_model()
+        d, model = _face_dict(d, face), given_model(model)
         try:
             return _result_from_dict(cls, d, model)
         except KeyError as exc:
@@ -358,7 +354,10 @@ def _face_dict(d: Any, face: int) -> Mapping:
 def _floats(values: Any, shape: tuple | None = None, name: str = "") -> np.ndarray:
     """JSON numbers (None = NaN) as a float array of the given shape."""
     a = np.array(values if values is not None else [], dtype=object)
-    a = np.where(a == None, np.nan, a).astype(float)  # noqa: E711 - elementwise None test
+    try:
+        a = np.where(a == None, np.nan, a).astype(float)  # noqa: E711 - elementwise None test
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"bad value in the result's {name}: {exc}", param="d") from None
     if shape is not None and a.shape != shape and not (a.size == 0 and 0 in shape):
         raise InputError(f"{name} must have shape {shape}, got {a.shape}", param="d")
     return a.reshape(shape) if shape is not None else a
@@ -455,7 +454,11 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
         landmarks=landmarks, projected_landmarks=_floats(d["projected_landmarks"], (n, 2), "projected_landmarks"),
         landmark_indices=np.asarray(d["landmark_indices"], dtype=np.int64).reshape(n))
     size, focal, options, pose = d.get("image_size"), d.get("focal_length"), d.get("options"), d["pose"]
-    result = cls(str(d["method"]), camera_from_dict(d["camera"]), parameters, diagnostics, mesh,
+    try:
+        camera = camera_from_dict(d["camera"])
+    except InputError as exc:
+        raise InputError(f"the result's camera: {exc.message}", param="d") from None
+    result = cls(str(d["method"]), camera, parameters, diagnostics, mesh,
                  pose=None if pose is None else FitPose.from_dict(pose),
                  warnings=tuple(FitWarning(*str(w).partition(": ")[::2]) for w in d["warnings"]),
                  image_size=None if size is None else (int(size[0]), int(size[1])),

@@ -9,7 +9,7 @@ from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.model.wfm import _read_bytes, parse_wfm, read_wfm
 
-__all__ = ["find_model", "load_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
+__all__ = ["find_model", "load_model", "given_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
 MODEL_ENV_VAR = "CANDIDEFIT_MODEL"
 MODEL_FILENAME = "candide3.wfm"
@@ -76,6 +76,15 @@ def load_model(path: str | Path | None = None) -> CandideModel:
     ((113, 3), (184, 3))
     """
     return read_wfm(find_model(path).resolve())
+
+
+def given_model(model: CandideModel | None) -> CandideModel:
+    """``model``, or :func:`load_model`'s for None; InputError naming ``model`` for anything else."""
+    if model is None:
+        return load_model()
+    if not isinstance(model, CandideModel):
+        raise InputError(f"model must be a CandideModel, got {type(model).__name__}", param="model")
+    return model
 
 
 def install_model(source: str | Path, dest: str | Path | None = None) -> Path:

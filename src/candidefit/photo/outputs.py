@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
@@ -166,9 +166,9 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
             outputs["overlay"] = _write_file(files, f"{stem}_overlay.png", png)
         if openface:
-            text = openface_text(fit, model if model is not None else load_model())
+            text = openface_text(fit, given_model(model))
             outputs["openface"] = _write_file(files, f"{stem}.openface.csv", text.encode("utf-8"))
-        gltf_model = (model if model is not None else load_model()) if gltf else None
+        gltf_model = (given_model(model)) if gltf else None
         if gltf_model is not None:
             outputs["gltf"] = []
         for k, face in enumerate(fit.faces):

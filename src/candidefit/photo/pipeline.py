@@ -17,7 +17,7 @@ from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 from candidefit.util.files import DEFAULT_MAX_PIXELS
 from candidefit.util.jsonable import to_jsonable
 
@@ -224,7 +224,7 @@ def fit_image(
     landmarks or options, or neither detector nor landmarks.
     """
     t0 = time.perf_counter()
-    model = model if model is not None else load_model()
+    model = given_model(model)
     opts = merge_options(options, fit_kwargs)
     search = search if search is not None else FaceSearch()
     start = start if start is not None else FrameStart()

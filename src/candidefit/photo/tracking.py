@@ -23,7 +23,7 @@ from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tablefiles import have_pyarrow, write_table_files
 from candidefit.io.tables import TABLE_NAMINGS, short_table
 from candidefit.model.candide import CandideModel
-from candidefit.model.lookup import load_model
+from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, box_iou
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
@@ -143,9 +143,9 @@ class TrackResult:
     def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
         """The track as glTF 2.0 binary: the shared shape as the base, the units as morph targets, one
         keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`; ``model`` default
-        :func:`load_model`); InputError without a face or pygltflib.
+        :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
         """
-        model = model if model is not None else load_model()
+        model = given_model(model)
         return track_glb_bytes(model, self.rows, self.shape)
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
@@ -224,7 +224,7 @@ def track_video(
     from candidefit.photo.detect import BoxLandmarker
     from candidefit.photo.imaging import iter_video_frames
 
-    model = model if model is not None else load_model()
+    model = given_model(model)
     experiment = fit_kwargs.pop("experiment", None)
     opts = merge_options(options, fit_kwargs)
     if track is not None and not isinstance(track, TrackOptions):
