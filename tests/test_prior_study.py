@@ -107,3 +107,23 @@ def test_study_fits_a_face_with_missing_points_as_evaluate_does(model, shared_di
                                     image_size=face.image_size, **kw)
     # the 0,0 points inflate the face size and so λ_t's effective weight
     assert zeros.diagnostics.lambda_t_effective > 1.05 * ours.diagnostics.lambda_t_effective
+
+
+def test_reference_rows_are_fitted_untied_as_evaluate_muct_fits_them(model, shared_dir):
+    """The references (A6-WP, DLT) read the units as every prior row and ``evaluate muct`` do
+    (untied, the paper's procedure): the study's DLT on a frontal face is evaluate_face's DLT."""
+    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE
+    from candidefit.evaluation.prior_study import REFERENCES, _StudyWorker
+    from candidefit.evaluation.protocol import FitConfig, RealFace, evaluate_face
+    from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+
+    assert all(c.options()["experiment"].untied_units for c in study_configs())
+    d = _StudyWorker(model, 92, 1, 0, shared_dir / "muct" / "muct68.csv", 6)
+    for method in REFERENCES:
+        kw = StudyConfig(method, method).options()
+        for face in d.frontal:
+            ours = d.fit_muct(face, kw)
+            real = RealFace(face.name, face.landmarks, MUCT_IMAGE_SIZE, face.info.camera)
+            rec, = evaluate_face(real, [FitConfig(method, None, LAMBDA_C_DEFAULT, None)], model,
+                                 face.scheme(d.muct), 0, fit=d.fitters.fit_landmarks)
+            assert rec.ok and ours.diagnostics.mse_px2 == pytest.approx(rec.mse_px2, rel=1e-9), (method, face.name)

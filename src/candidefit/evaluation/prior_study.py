@@ -66,11 +66,12 @@ class StudyConfig:
         """Keyword arguments of :meth:`Fitters.fit_landmarks <candidefit.fit.fitter.Fitters.fit_landmarks>`:
         the options (every prior option given, so that a row does not depend on FitOptions'
         defaults) and the :class:`~candidefit.fit.options.Experiment` (``prior_hinge_weight``
-        None: the prior's own ``β``)."""
-        kw: dict[str, Any] = {"method": self.method}
+        None: the prior's own ``β``); every row, the references too, with the units untied as
+        ``evaluate muct`` fits them."""
+        kw: dict[str, Any] = {"method": self.method, "experiment": Experiment(
+            self.lambda_floor, self.lambda_s, self.prior_hinge_weight, untied_units=True)}
         if self.prior is not None:
-            kw.update(prior=self.prior, lambda_t=self.lambda_t,
-                      experiment=Experiment(self.lambda_floor, self.lambda_s, self.prior_hinge_weight, True))
+            kw.update(prior=self.prior, lambda_t=self.lambda_t)
         return kw
 
 
