@@ -339,9 +339,12 @@ def test_cli_json_has_the_keys(tmp_path):
                      "--no-detect", "--json", "-o", str(tmp_path / "out")], tmp_path)
     assert child.status == 0, child.stderr
     out = json.loads(child.stdout)
-    assert json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8")) == out
+    written = json.loads((tmp_path / "out" / "results.json").read_text(encoding="utf-8"))
+    files = written.pop("outputs")["files"]  # the run's set (candidefit.io.fileset), else the --json object
+    assert written == out
     assert {p.name for p in (tmp_path / "out").iterdir()} == {"report.md", "results.json", "records.csv",
                                                              "geodesic.png", "yaw_bins.png", "pitch_error.png"}
+    assert {f["name"] for f in files} == {"report.md", "records.csv", "geodesic.png", "yaw_bins.png", "pitch_error.png"}
     report = (tmp_path / "out" / "report.md").read_text(encoding="utf-8")
     assert "| DLT-S-lambda |" in report and "| DLT-S-lambda | pt3d68 |" in report  # the standard errors' table
     header = (tmp_path / "out" / "records.csv").read_text(encoding="utf-8").splitlines()[0].split(",")

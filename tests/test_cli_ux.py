@@ -595,6 +595,7 @@ def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, caps
 def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch, tmp_path, capsys):
     """``evaluate semantics`` goes through evaluate's shared _prepare/_run: the table on stdout, with
     ``-o`` report.md and results.json and one ``wrote 2 files`` line, ``--json`` one object, a progress bar."""
+    import hashlib
     import json
 
     from candidefit.evaluation import semantics
@@ -613,6 +614,8 @@ def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch
     assert seen == {"faces": 3, "bar": "ProgressBar"} and captured.out == "| table of 3 |\n"
     assert captured.err.strip() == f"wrote 2 files to {out}"
     assert (out / "report.md").read_text().endswith("| table of 3 |\n")
-    assert json.loads((out / "results.json").read_text()) == {"faces": 3}
+    md = (out / "report.md").read_bytes()
+    assert json.loads((out / "results.json").read_text()) == {"faces": 3, "outputs": {"files": [
+        {"name": "report.md", "bytes": len(md), "sha256": hashlib.sha256(md).hexdigest()}]}}
     assert main(["evaluate", "semantics", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"faces": None}

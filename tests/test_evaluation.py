@@ -451,3 +451,42 @@ def test_a_dead_worker_is_one_error_not_a_traceback(model, monkeypatch):
     while multiprocessing.active_children() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert multiprocessing.active_children() == []
+
+
+def test_a_run_into_a_previous_runs_folder_leaves_one_run(tmp_path, capsys):
+    """``evaluate -o DIR`` commits its files as one set (candidefit.io.fileset): results.json lists
+    them (``outputs.files``); a second run with fewer plots removes the first run's other plots, a
+    file no run listed stays, and a run that fails while writing leaves the previous set as it was."""
+    pytest.importorskip("matplotlib")
+    from candidefit.cli.app import main
+    from candidefit.evaluation import report
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "mine.png").write_bytes(b"not a plot")
+    foreign = {"notes.txt", "mine.png"}
+    common = ["evaluate", "synthetic", "--trials", "2", "--variants", "DLT-S-lambda", "-o", str(out)]
+
+    def listed():
+        return [f["name"] for f in json.loads((out / "results.json").read_text())["outputs"]["files"]]
+
+    assert main(common) == 0
+    first = listed()
+    assert {"lambda_t.png", "lambda_c.png", "noise.png", "report.md", "records.csv"} <= set(first)
+    assert {p.name for p in out.iterdir()} == {*first, "results.json"} | foreign
+    assert main([*common, "--no-sweeps"]) == 0
+    assert capsys.readouterr().err.strip().endswith(f"wrote 5 files to {out}")
+    second = listed()
+    assert sorted(second) == ["boxplots.png", "per_face.png", "records.csv", "report.md"]
+    assert {p.name for p in out.iterdir()} == {*second, "results.json"} | foreign
+    assert (out / "notes.txt").read_text() == "mine" and (out / "mine.png").read_bytes() == b"not a plot"
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def broken(path):
+        path.write_bytes(b"half a plot")
+        raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError, match="interrupted"):
+        report.commit_run(out, "results.json", {"faces": 1}, {"boxplots": broken}, lambda plots: {"report.md": "x"})
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # no temporary file, nothing replaced

@@ -282,11 +282,13 @@ def _plot(study: dict, path: Path) -> Path:
 
 
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:
-    """Write ``prior_study.json``, ``prior_study.md`` and (with matplotlib) ``prior_pareto.png``
-    into ``out_dir``; returns the paths written."""
-    from candidefit.evaluation.report import json_text, write_texts
+    """Write ``prior_study.md``, (with matplotlib) ``prior_pareto.png`` and ``prior_study.json`` into
+    ``out_dir`` as one set (:func:`candidefit.evaluation.report.commit_run`); returns the paths written."""
+    from functools import partial
+    from importlib.util import find_spec
 
-    written = write_texts(out_dir, {"prior_study.json": json_text(study, indent=1)})
+    from candidefit.evaluation.report import commit_run
+
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:
         md += [f"`{command}`", ""]
@@ -295,9 +297,6 @@ def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[
            f"{study['subject_step']}th); {study['synthetic_faces']} synthetic faces (seed {study['seed']}, "
            "1 px noise, jaw points on the silhouette, dynamic contour). Every fit uses the dynamic contour.", "",
            study_table(study)]
-    try:
-        written.append(_plot(study, Path(out_dir) / "prior_pareto.png"))
-        md += ["![Pareto plot](prior_pareto.png)", ""]
-    except ImportError:
-        pass
-    return written + write_texts(out_dir, {"prior_study.md": "\n".join(md)})
+    figures = {"prior_pareto": partial(_plot, study)} if find_spec("matplotlib") is not None else {}
+    return commit_run(out_dir, "prior_study.json", study, figures, lambda plots: {"prior_study.md": "\n".join(
+        md + [line for name in plots for line in (f"![Pareto plot]({plots[name]})", "")])})

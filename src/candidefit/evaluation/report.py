@@ -7,20 +7,20 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
+import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from candidefit.util.atomic import atomic_path, write_file
+from candidefit.util.atomic import atomic_path, cannot_write
 
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "json_text", "write_texts", "write_run"]
+           "table_csv", "commit_run", "write_run"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
@@ -271,26 +271,46 @@ def records_csv(records) -> str:
     return table_csv(names, ([getattr(r, n) for n in names] for r in records))
 
 
-def json_text(summary: dict, indent: int = 2) -> str:
-    """``summary`` as the JSON text of a results file."""
+#: The names of a run's files other than its JSON (a commit removes only these of the previous set).
+_RUN_FILES = re.compile(r"(report|prior_study)\.md|records\.csv|\w+\.png")
+
+
+def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mapping[str, Callable[[Path], Path]],
+               texts: Callable[[dict[str, str]], dict[str, str]]) -> list[Path]:
+    """Write a run's files into ``out_dir`` (made if missing) as one set
+    (:class:`candidefit.io.fileset.FileSet`): each figure ``NAME.png`` (``figures``: name -> plot of a
+    path), the ``texts(plots)`` (file name -> text; plots: figure name -> file name), then the JSON
+    ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
+    previous run's set that this one lacks are removed, other files left. Returns the paths written."""
+    from candidefit.io.fileset import FileSet
     from candidefit.util.jsonable import to_jsonable
 
-    return json.dumps(to_jsonable(summary), indent=indent, allow_nan=False) + "\n"
-
-
-def write_texts(out_dir: str | Path, texts: dict[str, str]) -> list[Path]:
-    """Write each ``{file name: text}`` into ``out_dir`` (made if missing), atomically."""
-    return [write_file(Path(out_dir) / name, text) for name, text in texts.items()]
+    folder = Path(out_dir)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise cannot_write(folder, exc) from None
+    with FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None) as files:
+        for name, draw in figures.items():
+            draw(files.temp(f"{name}.png"))
+        for name, text in texts({name: f"{name}.png" for name in figures}).items():
+            tmp = files.temp(name)
+            try:
+                tmp.write_text(text, encoding="utf-8")
+            except OSError as exc:
+                raise cannot_write(folder / name, exc) from None
+        listing = files.listing()
+        files.commit({**to_jsonable(summary), "outputs": {"files": listing}})
+    return [folder / f["name"] for f in listing] + [folder / manifest]
 
 
 def write_run(out_dir: str | Path, figures: Mapping[str, Callable[[Path], Path]], report: Callable[[dict], str],
               summary: dict, records_text: str) -> list[Path]:
-    """A run's files: each figure ``NAME.png`` (``figures``: name -> plot of a path), then
-    ``report.md`` (``report(plots)``, plots: name -> file name), ``results.json`` and ``records.csv``."""
-    written = [draw(Path(out_dir) / f"{name}.png") for name, draw in figures.items()]
-    texts = {"report.md": report({p.stem: p.name for p in written}), "results.json": json_text(summary),
-             "records.csv": records_text}
-    return written + write_texts(out_dir, texts)
+    """A run's files as one set (:func:`commit_run`): each figure ``NAME.png`` (``figures``: name ->
+    plot of a path), ``report.md`` (``report(plots)``, plots: name -> file name), ``records.csv``,
+    then ``results.json``."""
+    return commit_run(out_dir, "results.json", summary, figures,
+                      lambda plots: {"report.md": report(plots), "records.csv": records_text})
 
 
 def _images(plots: dict[str, str], labels: dict[str, str]) -> list[str]:

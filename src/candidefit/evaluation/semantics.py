@@ -509,7 +509,8 @@ def semantics_table(summary: dict) -> str:
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
-    from candidefit.evaluation.report import json_text, write_texts
+    from candidefit.evaluation.report import commit_run
 
     head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
-    return write_texts(out_dir, {"report.md": head + semantics_table(summary), "results.json": json_text(summary)})
+    return commit_run(out_dir, "results.json", summary, {},
+                      lambda plots: {"report.md": head + semantics_table(summary)})
