@@ -309,6 +309,76 @@ def test_read_aflw_skips_and_counts_a_bad_row_naming_file_and_line(tmp_path):
     assert [f.pose.index for f in protocol_faces(data.faces)] == sorted(f.pose.index for f in data.faces)
 
 
+def _set_cell(path: Path, line: int, column: str, value: str | None) -> str:
+    """Set ``column`` of line ``line`` (1-based) of a CSV file to ``value`` (None: cut the row
+    before that column); the row's id."""
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    k = lines[0].strip().split(",").index(column)
+    cells = lines[line - 1].rstrip("\n").split(",")
+    cells = cells[:k] if value is None else cells[:k] + [value] + cells[k + 1:]
+    lines[line - 1] = ",".join(cells) + "\n"
+    path.write_text("".join(lines), encoding="utf-8")
+    return cells[0]
+
+
+@needs_aflw
+@pytest.mark.parametrize("value", ["1e12", "5000", "-1000"])
+def test_read_aflw_skips_a_row_with_a_point_far_outside_the_image(tmp_path, value):
+    """A landmark far outside the image: the row skipped with MUCT's words, counted (a point a
+    little outside, as pt3d_68's model points of a face at the crop's edge lie, is kept)."""
+    folder = _small_copy(tmp_path)
+    p = folder / "landmarks_pt3d68.csv"
+    rid = _set_cell(p, 2, "x0", value)
+    _set_cell(p, 3, "y5", "-100")  # 1-based: 101 px above a 450-px image, kept
+    warned = []
+    data = read_aflw(folder, warn=warned.append)
+    header, row = p.read_text(encoding="utf-8").splitlines()[:2]
+    y0 = float(row.split(",")[header.split(",").index("y0")]) - 1.0  # 0-based
+    assert warned[0] == (f"{p}:2: skipping row ({rid}): point 0 ({float(value) - 1:g}, {y0:g}) lies outside "
+                         "the 450 x 450 image")
+    assert "no landmarks in landmarks_pt3d68.csv" in warned[1] and len(warned) == 2
+    assert len(data.faces) == 5 and len(data.skipped) == 2 and rid not in {f.id for f in data.faces}
+
+
+@needs_aflw
+def test_read_aflw_names_the_id_of_a_truncated_row(tmp_path):
+    folder = _small_copy(tmp_path)
+    p = folder / "landmarks_pt3d68.csv"
+    rid = _set_cell(p, 4, "x9", None)
+    warned = []
+    read_aflw(folder, warn=warned.append)
+    assert warned[0] == f"{p}:4: skipping row ({rid}): 21 columns, the header has 141"
+
+
+def test_a_non_finite_rotation_is_a_failed_record():
+    """A baseline that returns a NaN rotation (eos on absurd points) is a failed record, not an SVD
+    traceback."""
+    from candidefit.evaluation.aflw import _record
+    from candidefit.evaluation.aflw_data import AflwFace, AflwPose
+
+    face = AflwFace(AflwPose("f", 0, 10.0, 0.0, 0.0, "gt_mat", True, 2), {}, (450, 450))
+    rec = _record(face, "pt3d68", "eos", np.full((3, 3), np.nan), 1.0, None)
+    assert rec.error == "the head pose is not finite" and rec.geodesic_deg is None
+
+
+@needs_aflw
+@pytest.mark.slow
+def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
+    """The trial's repro: x0 = 1e12 on the first row, one warning line naming it, exit 0, the JSON
+    counts it among the skipped rows (it was an SVD traceback, exit 1)."""
+    from tests.forked_cli import run_cli
+
+    folder = _small_copy(tmp_path, rows=3)
+    rid = _set_cell(folder / "landmarks_pt3d68.csv", 2, "x0", "1e12")
+    child = run_cli(["evaluate", "aflw2000", "--aflw", str(folder), "--faces", "2", "--no-detect", "--landmarks",
+                     "pt3d68", "--variants", "DLT-S-lambda", "--json"], tmp_path)
+    assert child.status == 0 and "Traceback" not in child.stderr, child.stderr
+    hits = [ln for ln in child.stderr.splitlines() if "lies outside the 450 x 450 image" in ln]
+    assert len(hits) == 1 and f"landmarks_pt3d68.csv:2: skipping row ({rid}): point 0 (1e+12," in hits[0]
+    out = json.loads(child.stdout)
+    assert out["skipped"] == 2 and out["faces"] == 2
+
+
 @needs_aflw
 @pytest.mark.parametrize("damage", ["missing", "header"])
 def test_read_aflw_refuses_a_missing_or_malformed_file(tmp_path, damage):

@@ -258,8 +258,8 @@ def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=N
     ``res`` also the pose's standard errors and whether it carries ``pose_unreliable``."""
     p = face.pose
     rec = PoseRecord(p.id, p.yaw, p.pitch, p.roll, set_name, method, ms)
-    if R is None:
-        return replace(rec, error=err or "no head pose")
+    if R is None or not np.all(np.isfinite(R)):
+        return replace(rec, error=err or ("no head pose" if R is None else "the head pose is not finite"))
     yaw, pitch, roll = aflw_angles(R)
     rec = replace(rec, yaw=yaw, pitch=pitch, roll=roll, geodesic_deg=geodesic_deg(R, p.rotation))
     if res is None:

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
-from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, skip_row
+from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, point_outside, skip_row
 
 __all__ = [
     "AFLW_SETS",
@@ -42,6 +42,10 @@ POSE_FILE = "pose_gt.csv"
 _N_POINTS = 68
 _COORDS = tuple(f"{a}{k}" for k in range(_N_POINTS) for a in ("x", "y"))
 _POSE_COLUMNS = ("id", "index", "yaw_deg", "pitch_deg", "roll_deg", "source", "in_eval_range_99")
+#: How far (times the image's width and height) beyond the image a landmark may lie before its row
+#: is skipped: ``pt3d_68``'s model points of a face at the crop's edge lie outside it (in the shared
+#: data up to 107 px of 450, the re-annotated set up to 68 px).
+_OUTSIDE_MARGIN = 1.0
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 _FLIP_YZ.setflags(write=False)
 
@@ -169,6 +173,9 @@ def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
     pts = np.array([number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
+    why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN)
+    if why:
+        raise ValueError(why)
     return pts, (int(w), int(h))
 
 
@@ -180,7 +187,7 @@ def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> 
     n = 0
     for line, cells, error in lines:
         n += 1
-        name = cells[col["id"]].strip() if cells is not None and error is None else None
+        name = cells[col["id"]].strip() if cells is not None and col["id"] < len(cells) else None
         try:
             if cells is None or error is not None:
                 raise ValueError(error)
@@ -195,7 +202,8 @@ def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
     """The faces of ``folder`` (default :func:`default_aflw_dir`) in the pose file and in the landmark
     file of every set of ``sets``, ordered by ``index``; ``warn`` (default :func:`warnings.warn`) gets
-    one line per skipped row, ``FILE:LINE: skipping row (ID): reason``. InputError naming the folder
+    one line per skipped row, ``FILE:LINE: skipping row (ID): reason`` (a bad cell, a point farther
+    outside the image than its own width or height, a repeated id). InputError naming the folder
     or the file (and line): not a folder, a missing or unreadable file, a missing column, no face."""
     folder = Path(folder) if folder is not None else default_aflw_dir()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))

@@ -10,10 +10,12 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from candidefit.errors import InputError
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "csv_rows", "number"]
+__all__ = ["SkippedRow", "skip_row", "csv_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -85,3 +87,17 @@ def number(cells: Sequence[str], col: dict[str, int], name: str) -> float:
     if not math.isfinite(x):
         raise ValueError(f"{name} {tok!r} is not finite")
     return x
+
+
+def point_outside(points: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> str | None:
+    """Why a row's (N, 2) ``points`` (0-based pixel centres, NaN: missing) give no face: the first
+    point outside the ``w x h`` image (widened on every side by ``margin`` times its width and
+    height), None when every point lies inside."""
+    w, h = size
+    extent = np.array([w, h], dtype=float)
+    pts = np.asarray(points, dtype=float)
+    bad = np.flatnonzero(np.any((pts < -0.5 - margin * extent) | (pts > (1.0 + margin) * extent - 0.5), axis=1))
+    if bad.size:
+        k = int(bad[0])
+        return f"point {k} ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {w} x {h} image"
+    return None

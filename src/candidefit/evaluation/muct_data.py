@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, skip_row
+from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, point_outside, skip_row
 from candidefit.fit.schemes import LandmarkScheme, muct68
 
 __all__ = ["MUCT_IMAGE_SIZE", "MUCT68_MIRROR", "MUCT_CAMERAS", "MUCT_SUBSETS", "PAPER_PROTOCOL_FACES",
@@ -136,12 +136,8 @@ def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarra
             return None, str(exc)
     pts = values.reshape(_N_POINTS, 2)
     pts[np.all(pts == 0.0, axis=1)] = np.nan
-    w, h = MUCT_IMAGE_SIZE
-    bad = np.flatnonzero(np.any((pts < -0.5) | (pts > np.array([w, h]) - 0.5), axis=1))
-    if bad.size:
-        k = int(bad[0])
-        return None, f"point {k} ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {w} x {h} image"
-    return pts, None
+    why = point_outside(pts, MUCT_IMAGE_SIZE)
+    return (None, why) if why else (pts, None)
 
 
 def _row_face(cells: list[str], name: str, line: int, col: dict[str, int], seen: dict[str, int],
