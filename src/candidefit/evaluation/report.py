@@ -284,6 +284,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     previous run's set that this one lacks are removed, other files left. Returns the paths written."""
     from candidefit.io.fileset import FileSet
     from candidefit.util.jsonable import to_jsonable
+    from candidefit.util.paths import shown_path
 
     folder = Path(out_dir)
     try:
@@ -296,7 +297,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         for name, text in texts({name: f"{name}.png" for name in figures}).items():
             tmp = files.temp(name)
             try:
-                tmp.write_text(text, encoding="utf-8")
+                tmp.write_bytes(shown_path(text).encode("utf-8"))  # undecodable names escaped
             except OSError as exc:
                 raise cannot_write(folder / name, exc) from None
         listing = files.listing()
