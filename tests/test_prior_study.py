@@ -60,10 +60,14 @@ def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):
     # the weaker Eq. 9 term fits about as close: on the 500 frontal faces 3.15 vs 3.22 px² (with
     # the muct68 pairs all at vertices it was 5.59 vs 7.11; on these 24 faces now 3.11 vs 3.10)
     assert hinge["frontal_mse"] < 1.02 * normals["frontal_mse"]
-    written = write_prior_study(study, tmp_path, "candidefit evaluate --prior-study")
+    written = write_prior_study(study, tmp_path, "candidefit evaluate prior")
     names = {p.name for p in written}
     assert {"prior_study.json", "prior_study.md"} <= names
-    assert json.loads((tmp_path / "prior_study.json").read_text())["rows"][1]["prior"] == "normals"
+    d = json.loads((tmp_path / "prior_study.json").read_text())
+    assert d["rows"][1]["prior"] == "normals" and {f["name"] for f in d["outputs"]["files"]} == names - {
+        "prior_study.json"}  # one set, the JSON last (candidefit.evaluation.report.commit_run)
+    assert (tmp_path / "prior_study.md").read_text().startswith("# Prior study (issue #9, item 4)\n\n"
+                                                                 "`candidefit evaluate prior`")
     assert "| normals-hinge λ_t=5 |" in (tmp_path / "prior_study.md").read_text()
 
 
