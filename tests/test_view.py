@@ -193,7 +193,8 @@ def _drop_unit(face):
     (_drop_unit, "a result of another model: it lacks the shape unit 'Head height' (13 shape units"),
     (lambda f: f.update(model_fingerprint="0" * 64), "a result of another model (fingerprint 000000000000"),
     (lambda f: f.pop("camera"), "not a candidefit result: the face lacks 'camera'"),
-    (lambda f: f.update(camera={"model": "fisheye"}), "not a candidefit result: the result's camera: unknown camera model 'fisheye'"),
+    (lambda f: f.update(camera={"model": "fisheye"}),
+     "not a candidefit result: the result's camera: unknown camera model 'fisheye'"),
 ])
 def test_a_result_of_another_model_or_a_broken_one_is_one_line(tmp_path, shared_dir, model, model_path, capsys,
                                                                  edit, expected):
