@@ -496,8 +496,10 @@ class Fitter:
         if not self._hinges:
             self._hinges = [problem.setup.prior.term("normals-hinge", hinge_weight=w) for w in UNFOLD_HINGE_WEIGHTS]
         best, iterations = (state, measured), state.iterations
-        for term in ([problem.term] if warm else []) + self._hinges:
-            again = replace(problem, p0=p0, camera0=None, term=term)
+        starts = ([(problem.p0, h) for h in self._hinges] + [(p0, problem.term)] if warm else []) + [
+            (p0, h) for h in self._hinges]
+        for start, term in starts:
+            again = replace(problem, p0=start, camera0=None, term=term)
             state2 = self._run(again)
             measured2 = _measures(again, state2)
             iterations += state2.iterations

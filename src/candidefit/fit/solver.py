@@ -57,6 +57,8 @@ class _Solver:
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
         self.camera = camera
+        #: the camera steps' basis (Camera.step_basis; None: its parameters)
+        self._basis = camera.step_basis(self.f)
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
         self.last_cost = float("nan")
@@ -161,7 +163,11 @@ class _Solver:
         setup, lam, p = self.setup, self.lam, self.p
         blocks = setup.columns(nc, block)
         at = (self.points(), self.e1, self.e2, self._prior_args, p, setup.free, self._outline)  # a SolverState
-        H, g, c, *first = linearized_step(tuple(cam.linearize(self.X)), self.f, lam, self._ridge_args, self.mu,
+        x, J_points, J_params = cam.linearize(self.X)
+        L = self._basis
+        if L is not None:
+            J_params = J_params @ L
+        H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self._ridge_args, self.mu,
                                           blocks, nc, at)
         p_free = p[setup.free] if self.ridge is not None else None
         if cost is None:
@@ -178,7 +184,7 @@ class _Solver:
             _, X_new, e1n, e2n, g_new, o_new = latest[0]
             latest[0] = []  # a rejected step: the next solve computes its own
             try:
-                cam_new = cam.stepped(delta[:nc])
+                cam_new = cam.stepped(delta[:nc] if L is None else L @ delta[:nc])
             except InputError:
                 return None
             dp = delta[nc:]

@@ -51,6 +51,7 @@ class Camera(Protocol):
     def linearize(self, X: Any) -> tuple: ...  # (x, jacobian_points, jacobian_params)
     def bounds(self) -> tuple[np.ndarray, np.ndarray]: ...  # (lower, upper) per parameter
     def stepped(self, delta: Any) -> Self: ...  # params + delta within bounds; InputError if invalid
+    def step_basis(self, x: np.ndarray) -> np.ndarray | None: ...  # steps' basis for image points x, or None
     def to_dict(self) -> dict: ...
 
     @classmethod
@@ -158,6 +159,12 @@ class _CameraBase:
     def linearize(self: Camera, X: Any) -> tuple:
         """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
         return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
+
+    def step_basis(self, x: np.ndarray) -> np.ndarray | None:
+        """The basis ``L`` of parameter steps ``δ = L·δ'`` in which damped Gauss–Newton on the image
+        points ``x`` (N, 2) does not depend on their translation and scale; None: the parameters
+        themselves are such a basis."""
+        return None
 
     def _delta(self, delta: Any, what: str = "step delta", param: str | None = "delta") -> np.ndarray:
         """``delta`` as a float vector of :attr:`n_params` entries, else InputError."""
