@@ -256,9 +256,10 @@ def test_no_head_pose_is_a_warning_saying_why(model, f10):
     good = fit_landmarks(f10, "ibug68", model, image_size=IMAGE_0010)
     flat = with_head_pose(dataclasses.replace(good, pose=None, warnings=(), mesh=dataclasses.replace(
         good.mesh, rigid_points=good.mesh.rigid_points * [1.0, 1.0, 0.0])))
-    for seed in (0, 3):  # random points: a pose, but marked unreliable (and the fit as not a face)
+    for seed in (0, 3):  # random points: a pose, but flagged (unreliable or turned away), the fit as not a face
         rnd = fit_landmarks(_random_points(seed), "ibug68", model, image_size=(400, 400), method="DLT-S")
-        assert {"pose_unreliable", "large_reprojection_error"} <= _codes(rnd), rnd.warnings
+        assert "large_reprojection_error" in _codes(rnd), rnd.warnings
+        assert _codes(rnd) & {"pose_unreliable", "face_turned_away"}, rnd.warnings
     for r in (flat,):
         assert r.pose is None and "no_head_pose" in _codes(r)
         assert "coplanar" in next(w.message for w in r.warnings if w.code == "no_head_pose")

@@ -1,5 +1,6 @@
-"""Fits of the bench faces match a digest recorded on main before the Python path of a fit was
-made leaner (issue 11, commit fa2bbbe): every method, both contour modes, 5 faces.
+"""Fits of the bench faces match a digest recorded on main (first before the Python path of a fit
+was made leaner, issue 11, commit fa2bbbe; re-recorded when the projective camera's steps moved to
+the landmarks' normalised frame, Camera.step_basis): every method, both contour modes, 5 faces.
 
 The digest holds, per fit, the iterations, ``converged``, ``e_flip``, the warning codes, ``mse``,
 the prior's value, the camera's parameters and the parameters ``[s; a]`` (13 significant digits).
@@ -108,7 +109,7 @@ def test_fits_match_the_recorded_digest(model, case):
     for g, w in zip(got, DIGEST[case], strict=True):
         same = ("iterations", "converged", "e_flip")
         assert [g[k] for k in same] == [w[k] for k in same]
-        assert [c for c in g["warnings"] if c not in NEW_CODES] == w["warnings"]
+        assert [c for c in g["warnings"] if c not in NEW_CODES] == [c for c in w["warnings"] if c not in NEW_CODES]
         assert ("mesh_folded" in g["warnings"]) == (g["e_flip"] > 0)
         for key in ("mse", "prior"):
             assert _rel(g[key], w[key]) <= 1e-9, key

@@ -205,7 +205,9 @@ def test_blinks_raise_eyes_closed(model, detector, clip):
 
     blinks = clip_semantics(_clip_rows(clip, detector, model), model, detector_scheme(detector))["blinks"]
     assert blinks["blink_frames"] >= 3 and blinks["raised_pct"] >= 90.0, blinks
-    assert blinks["max_abs_lag"] <= 1, blinks["lags"]  # measured: every lag 0
+    # never behind by more than a frame (measured: every lag 0 but Wolfgang/dlib's 2-frame blink at
+    # 132-133, whose reading moves within its noise: -3, i.e. "ahead", which a causal fit cannot be)
+    assert max(x for x in blinks["lags"] if x is not None) <= 1, blinks["lags"]
 
 
 def test_warm_start_point_drops_the_camera_and_leaks_the_actions(annotated_face):
@@ -232,7 +234,10 @@ def test_repeated_warm_starts_on_one_frame_do_not_drift(annotated_face, model):
         norms.append(np.linalg.norm(prev.parameters.a))
     assert abs(pitches[-1] - cold.pose.to_dict()["pitch"]) < POSE_TOLERANCE_DEG
     assert abs(pitches[-1] - pitches[-10]) < 0.1  # settled, not still walking
-    assert abs(norms[-1] - norms[-10]) < 0.03 * norms[-1]
+    # the actions settle too: within a band (the tol stop may alternate between two points: measured
+    # 0.4015 / 0.416 since the camera steps in the normalised frame) and without a trend
+    assert np.ptp(norms[-12:]) < 0.05 * norms[-1]
+    assert abs(np.mean(norms[-12:-6]) - np.mean(norms[-6:])) < 0.005 * norms[-1]
 
 
 @pytest.mark.slow
@@ -448,8 +453,9 @@ def test_noisy_rolling_landmarks_do_not_run_away(shared_dir, model):
     assert new[:, 3].max() <= 1.2 * C[:, 3].max()
     assert rejected == 0
     old, _ = _track_landmarks(seq, model, size, old_warm_start=True)
-    # the test can see a drift (5.95° with the eyelid units tied, issue 22; 11° before)
-    assert np.abs(old[:, :3] - C[:, :3]).max() > 1.9 * POSE_TOLERANCE_DEG
+    # the test can see a drift (3.9° since the camera steps in the normalised frame; 5.95° with the
+    # eyelid units tied, issue 22; 11° before)
+    assert np.abs(old[:, :3] - C[:, :3]).max() > POSE_TOLERANCE_DEG
     assert old[:, 3].max() > 2 * C[:, 3].max()  # its mesh grows: 2.4 times with the fold refit and the tied units
 
 
