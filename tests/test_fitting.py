@@ -662,3 +662,22 @@ def test_a_fit_runs_with_one_blas_thread_and_restores_the_callers(model, monkeyp
         after = blas_threads()
     assert seen and all(n == 1 for n in seen[0])
     assert after == before
+
+
+@pytest.mark.parametrize("method", ["DLT-S-lambda", "DLT", "A6-WP"])
+def test_the_fit_does_not_depend_on_where_and_how_large_the_face_is_in_the_image(model, face, method):
+    """The same landmarks moved by up to 10,000 px or scaled by 10 give the same fit (the parameters;
+    the error scaled with the points): the projective camera steps in the landmarks' normalised frame
+    (Camera.step_basis). Before, a face 1,000 px from the image origin was fitted worse (einstein.pts:
+    MSE 3.10 -> 3.97 px²) and 10,000 px away in 4 iterations instead of 5."""
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=1.0, seed=3)
+    fitter = Fitter(model, scheme, method=method)
+    ref = fitter.fit(f)
+    for k, d in ((1.0, 1000.0), (1.0, 10000.0), (10.0, 0.0), (0.1, -500.0)):
+        r = fitter.fit(k * f + d)
+        assert r.diagnostics.iterations == ref.diagnostics.iterations
+        np.testing.assert_allclose(r.parameters.s, ref.parameters.s, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(r.parameters.a, ref.parameters.a, rtol=0, atol=1e-6)
+        assert r.diagnostics.mse_px2 == pytest.approx(k * k * ref.diagnostics.mse_px2, rel=1e-6)
