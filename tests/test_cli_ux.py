@@ -619,3 +619,22 @@ def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch
         {"name": "report.md", "bytes": len(md), "sha256": hashlib.sha256(md).hexdigest()}]}}
     assert main(["evaluate", "semantics", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"faces": None}
+
+
+def test_subsets_names_the_units_the_fit_ties_and_the_unit_reporting_each(model, shared_dir, capsys):
+    from candidefit import fit_landmarks, read_landmarks
+
+    code, out, _ = _run(capsys, ["subsets", "--json"])
+    d = json.loads(out)
+    assert code == 0 and d["tied_animation_units"] == {"AUV6": ["AUV7", "AUV10", "FAP19", "FAP20"], "AUV8": ["FAP63"]}
+    assert d["estimable_animation_units"] == 52  # the paper's analysis is kept
+    code, out, _ = _run(capsys, ["subsets"])
+    assert code == 0 and ("tied by the fit (held at 0, reported by the named unit): "
+                          "AUV6 <- AUV7, AUV10, FAP19, FAP20; AUV8 <- FAP63") in out.splitlines()
+    # exactly the estimable units a default fit does not estimate
+    r = fit_landmarks(read_landmarks(shared_dir / "images" / "image_0010.pts"), "ibug68", model)
+    ids = model.animation_unit_ids
+    estimable = {ids[model.animation_unit_index(n)] for n in d["estimable_animation_unit_names"]}
+    fitted = {ids[j] for j in r.parameters.estimated_animation}
+    assert estimable - fitted == {j for js in d["tied_animation_units"].values() for j in js}
+    assert estimable - fitted <= {ids[j] for j in r.parameters.non_estimable_animation}

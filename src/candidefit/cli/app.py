@@ -91,7 +91,7 @@ def subsets(
     model: Path | None = ModelOpt,
     json_out: bool = JsonOpt,
 ):
-    """Estimable parameters and correlation-based subsets U_k for a landmark scheme."""
+    """Estimable parameters, correlation-based subsets U_k and the units the fit ties, for a landmark scheme."""
     from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
@@ -112,7 +112,7 @@ def subsets(
                            "estimable_animation_unit_names": [m.animation_unit_names[i] for i in a.estimable],
                            "estimable_shape_unit_names": [m.shape_unit_names[i] for i in s.estimable],
                            "animation_subsets": a.subset_names(), "shape_subsets": s.subset_names(),
-                           "confounded_shape_units": _confounded(m, chosen)}
+                           "confounded_shape_units": _confounded(m, chosen), "tied_animation_units": _tied(m, chosen)}
     if json_out:
         _print_json(out)
         return
@@ -127,9 +127,21 @@ def subsets(
     for label, subs in (("shape", out["shape_subsets"]), ("animation", out["animation_subsets"])):
         for k, U in enumerate(subs):
             typer.echo(f"{label} U_{k} ({len(U)}): " + "; ".join(U))
+    if out["tied_animation_units"]:
+        typer.echo("tied by the fit (held at 0, reported by the named unit): " + "; ".join(
+            f"{n} <- {', '.join(js)}" for n, js in out["tied_animation_units"].items()))
     for name, c in out["confounded_shape_units"].items():
         why = "the same deformation on every vertex" if c["everywhere"] else "the same on these rows only"
         typer.echo(f"confounded: shape unit {name} = a combination of {'; '.join(c['animation_units'])} ({why})")
+
+
+def _tied(m, scheme) -> dict[str, list[str]]:
+    """The animation units the fit ties into a named unit (:func:`candidefit.fit.ties.unit_ties`):
+    named id → the tied ids."""
+    from candidefit.fit.ties import unit_ties
+
+    ids = m.animation_unit_ids
+    return {ids[n]: [ids[j] for j in sorted(js)] for n, js in sorted(unit_ties(m, scheme).groups().items())}
 
 
 def _confounded(m, scheme) -> dict[str, dict]:

@@ -40,7 +40,8 @@ class FitParameters:
 
     Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["FAP 3"]``,
     ``parameters["SU0"]``, case and white space ignored). ``estimated_*`` and ``non_estimable_*``
-    are unit indices (estimated; no feature-point vertex depends on them), ``*_subsets`` the subsets ``U_k`` used,
+    are unit indices (estimated; not estimated: not estimable, not the method's, or tied),
+    ``*_subsets`` the subsets ``U_k`` used,
     ``model_fingerprint`` the fitted model's (None when not known); ``se`` the standard error of
     every unit ``[s, a]`` (NaN: not estimated; None: not known; :mod:`candidefit.fit.uncertainty`),
     ``undetermined`` the short ids of the units whose standard error exceeds their typical range.
