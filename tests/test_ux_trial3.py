@@ -76,6 +76,21 @@ def test_a_shared_variable_naming_no_folder_is_refused(command, monkeypatch, tmp
     assert not out.exists()
 
 
+def test_demo_reads_only_the_shared_variables_images_when_it_is_set(monkeypatch, tmp_path, capsys):
+    """``CANDIDEFIT_SHARED`` with an images/ folder lacking the demo photos: demo used to fit ../shared/images
+    (exit 0); like ``evaluate real`` it is an error naming that folder."""
+    (tmp_path / "images").mkdir()
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path))
+    out = tmp_path / "out"
+    assert _run(capsys, ["demo", "-o", out]) == (
+        2, "", f"candidefit: error: {tmp_path / 'images'}: CANDIDEFIT_SHARED: none of the demo photos einstein.jpg, "
+        "image_0010.png, obama.jpg, biden.jpg is in the folder\n")
+    assert _run(capsys, ["evaluate", "real", "-o", out])[0] == 2 and not out.exists()
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path / "images"))  # no images/ inside
+    assert _run(capsys, ["demo", "-o", out])[2] == (
+        f"candidefit: error: {tmp_path / 'images' / 'images'}: CANDIDEFIT_SHARED: no such folder\n")
+
+
 def test_the_package_docstring_lists_the_layers_in_their_order():
     import candidefit
     from candidefit.devtools.layers import LAYERS

@@ -487,13 +487,15 @@ def _track_entry(res) -> dict:
 
 
 def find_demo_images() -> Path:
-    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
-    beside the checkout or the current folder (none: an InputError)."""
+    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images`` when the variable is set (only
+    it, as ``evaluate real``), else ``../shared/images`` beside the checkout or the current folder
+    (none: an InputError)."""
     from candidefit.util.paths import shared_dir
 
-    candidates = [c for c in (env_shared("images"),) if c is not None]
-
-    candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    env = env_shared("images")
+    if env is not None:
+        return env
+    candidates = [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):
             return c
@@ -541,13 +543,14 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
     """The folder of ``demo``'s photos (``--images``, else :func:`find_demo_images`) and the
     names of those of :data:`DEMO_IMAGES` in it (none: an error naming the folder)."""
     folder = images_dir if images_dir is not None else find_demo_images()
+    given = "--images" if images_dir is not None else "CANDIDEFIT_SHARED"
     if not folder.exists():
-        raise InputError("--images: no such folder", folder)
+        raise InputError(f"{given}: no such folder", folder)
     if not folder.is_dir():
-        raise InputError("--images: not a folder", folder)
+        raise InputError(f"{given}: not a folder", folder)
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
-        raise InputError(f"--images: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
+        raise InputError(f"{given}: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     return folder, names
 
 
