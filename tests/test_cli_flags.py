@@ -85,6 +85,47 @@ def test_lambda_and_prior_of_a_method_without_the_prior_are_one_warning(pts, cap
     assert code == 0 and _warnings(err) == []  # DLT-S-lambda uses it
 
 
+def test_lambda_c_of_a_method_without_subsets_is_one_warning(pts, capsys):
+    for method in ("A", "A6", "A-WP", "A6-WP", "DLT", "DLT-lambda"):
+        code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--method", method,
+                                       "--lambda-c", 0.9, "--json"])
+        assert code == 0, err
+        assert _warnings(err) == [f"candidefit: warning: --lambda-c is ignored: method {method} has no parameter "
+                                  "subsets (the methods with them: WP-S, DLT-S, DLT-S-lambda)"]
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--method", "DLT-S",
+                                   "--lambda-c", 0.9, "--json"])
+    assert code == 0 and _warnings(err) == []  # DLT-S uses it
+
+
+def test_contour_of_a_scheme_without_contour_points_is_one_warning(pts, tmp_path, capsys):
+    from candidefit.fit.schemes import IBUG49_FROM_IBUG68
+    from candidefit.io.landmarks import read_landmarks
+
+    f49 = tmp_path / "face49.csv"
+    f49.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in read_landmarks(pts)[list(IBUG49_FROM_IBUG68)]))
+    base = ["fit", "--landmarks", f49, "--image-size", 640, 480, "--scheme", "ibug49", "--json"]
+    mse = []
+    for contour in ("dynamic", "fixed", "exclude"):
+        code, out, err = _run(capsys, [*base, "--contour", contour])
+        assert code == 0, err
+        mse.append(json.loads(out)["faces"][0]["mse_px2"])
+        assert _warnings(err) == ([] if contour == "dynamic" else [  # dynamic: the default, not given
+            "candidefit: warning: --contour is ignored: the scheme ibug49 has no contour (jaw-line) points"])
+    assert mse[0] == mse[1] == mse[2]  # ignored indeed
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--contour", "fixed", "--json"])
+    assert code == 0 and _warnings(err) == []  # ibug68 has its jaw line
+
+
+def test_max_pixels_without_a_photo_is_one_warning(pts, shared_dir, capsys):
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--max-pixels", 5,
+                                   "--cnn", "--json"])
+    assert code == 0 and _warnings(err) == ["candidefit: warning: --cnn and --max-pixels are ignored: --landmarks "
+                                            "gives the points and --image-size the size: no photo is read"]
+    code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image", shared_dir / "images" / "image_0010.png",
+                                   "--max-pixels", 5, "--json"])
+    assert code == 2 and "--max-pixels" in err  # the photo is read: the limit holds
+
+
 def test_scheme_when_detecting_is_one_warning(shared_dir, tmp_path, capsys, fast_detector):
     code, out, err = _run(capsys, ["fit", shared_dir / "images" / "image_0010.png", "--scheme", "ibug49",
                                    "-o", tmp_path])

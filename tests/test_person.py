@@ -339,7 +339,7 @@ def test_parse_identity(model, tmp_path):
     fit_json = tmp_path / "face.json"
     fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, range(14), strict=True))}]}))
     shape, n = parse_identity(str(fit_json), 10, True, model)
-    assert n == 10 and shape.tolist() == list(range(14))
+    assert n is None and shape.tolist() == list(range(14))  # no settle frames: held from the first frame
     person = tmp_path / "person.json"
     person.write_text(json.dumps({"images": [], "same_person": {"shape": [0.5] * 14}}))
     assert parse_identity(str(person), 10, True, model)[0].tolist() == [0.5] * 14
@@ -356,6 +356,41 @@ def test_parse_identity(model, tmp_path):
         parse_identity(str(tmp_path / "bad.json"), 10, True, model)
     with pytest.raises(InputError, match="--identity holds one shape: drop --no-share-shape"):
         parse_identity("auto", 10, False, model)
+
+
+def test_settle_frames_that_nothing_uses_is_one_warning_line(model, tmp_path, capsys):
+    """``--settle-frames`` with ``--identity FILE``, ``frames:N`` or ``--no-share-shape`` used to be silent."""
+    import json
+
+    from candidefit.cli.person import parse_identity
+
+    fit_json = tmp_path / "face.json"
+    fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, range(14), strict=True))}]}))
+    for args, returned, why in [
+            ((str(fit_json), 5, True), None, "--identity FILE holds its shape from the first frame"),
+            (("frames:4", 5, True), 4, "--identity frames:4 fixes the shape from the first 4 frames"),
+            ((None, 5, False), None, "--no-share-shape fixes no shape")]:
+        assert parse_identity(*args, model)[1] == returned
+        assert capsys.readouterr().err == f"candidefit: warning: --settle-frames is ignored: {why}\n"
+        parse_identity(args[0], 10, args[2], model)  # the default: not given, no warning
+        assert capsys.readouterr().err == ""
+    assert parse_identity("auto", 5, True, model) == ("auto", 5) and capsys.readouterr().err == ""
+
+
+def test_track_manifest_records_no_settle_frames_for_a_held_shape(clip, model, tmp_path, capsys):
+    import json
+
+    from candidefit.cli.app import main
+
+    fit_json = tmp_path / "face.json"
+    fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, [0.0] * 14, strict=True))}]}))
+    code = main(["track", str(clip), "-o", str(tmp_path / "out"), "--identity", str(fit_json), "--settle-frames", "5",
+                 "--max-frames", "1", "--no-video", "--upsample", "0", "--json"])
+    cap = capsys.readouterr()
+    assert code == 0 and ("candidefit: warning: --settle-frames is ignored: --identity FILE holds its shape from the "
+                          "first frame") in cap.err.splitlines()
+    assert json.loads(cap.out)["settle_frames"] is None
+    assert json.loads((tmp_path / "out" / f"{clip.stem}_track.json").read_text())["settle_frames"] is None
 
 
 def test_parse_identity_refuses_a_fit_of_another_model(model, tmp_path):

@@ -39,18 +39,24 @@ class Fitting:
     contour: Annotated[str, typer.Option(
         "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")] = "dynamic"
 
-    def options(self):
+    def options(self, scheme=None):
         """The FitOptions of these options (checked; an option not given keeps the method's
-        default); one warning line for ``--lambda`` or ``--prior`` given to a method without the
-        topology prior (which ignores them)."""
+        default); one warning line for each group of options the fit ignores: ``--lambda`` or
+        ``--prior`` with a method without the topology prior, ``--lambda-c`` with one without
+        subsets, ``--contour`` with a ``scheme`` (the landmark scheme, when known) without contour points."""
         from candidefit.fit.options import METHODS, get_method, merge_options
 
         given = {f.name: getattr(self, f.name) for f in fields(self)}
         options = merge_options(None, {k: v for k, v in given.items() if v is not None})
-        if not get_method(options.method).prior:
-            with_prior = ", ".join(m.name for m in METHODS.values() if m.prior)
-            ignored(given_flags(self, ("lambda_t", "prior")), f"method {options.method} has no topology prior "
-                    f"(the methods with one: {with_prior})")
+        method = get_method(options.method)
+        for names, has, what in ((("lambda_t", "prior"), "prior", "topology prior"),
+                                 (("lambda_c",), "subsets", "parameter subsets")):
+            if not getattr(method, has):
+                with_it = ", ".join(m.name for m in METHODS.values() if getattr(m, has))
+                ignored(given_flags(self, names), f"method {method.name} has no {what} (the methods with "
+                        f"{'one' if has == 'prior' else 'them'}: {with_it})")
+        if scheme is not None and not scheme.contour.any():
+            ignored(given_flags(self, ("contour",)), f"the scheme {scheme.name} has no contour (jaw-line) points")
         return options
 
 

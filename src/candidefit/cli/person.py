@@ -72,25 +72,35 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
 def parse_identity(value: str | None, settle_frames: int, share_shape: bool, model):
     """``track --identity``: ``(identity, settle_frames)`` for
     :func:`candidefit.photo.tracking.track_video` (``auto``; ``frames:N``: the joint fit of the
-    first N frames; FILE: the shape of a ``fit`` JSON, held from the first frame).
+    first N frames; FILE: the shape of a ``fit`` JSON, held from the first frame), the settle
+    frames None where none are used (FILE, ``--no-share-shape``); one warning line for a
+    ``--settle-frames`` so ignored.
 
     >>> parse_identity("frames:5", 10, True, None)
     ('joint', 5)
     >>> parse_identity("auto", 10, True, None)
     ('auto', 10)
     """
-    if value is None:
-        return None, settle_frames
+    from candidefit.cli.options import ignored
+    from candidefit.photo.tracking import SHAPE_SETTLE_FRAMES
+
+    given = ["--settle-frames"] * (settle_frames != SHAPE_SETTLE_FRAMES)
     if not share_shape:
-        raise InputError("--identity holds one shape: drop --no-share-shape")
-    if value == "auto":
-        return "auto", settle_frames
+        if value is not None:
+            raise InputError("--identity holds one shape: drop --no-share-shape")
+        ignored(given, "--no-share-shape fixes no shape")
+        return None, None
+    if value is None or value == "auto":
+        return value, settle_frames
     if value.startswith("frames:"):
         n = value.removeprefix("frames:")
         if not (n.isdigit() and int(n) >= 1):
             raise InputError(f"--identity frames:N needs a whole number N >= 1, got {value!r}")
+        ignored(given, f"--identity {value} fixes the shape from the first {n} frames")
         return "joint", int(n)
-    return _shape_file(Path(value), model), settle_frames
+    shape = _shape_file(Path(value), model)
+    ignored(given, "--identity FILE holds its shape from the first frame")
+    return shape, None
 
 
 def _shape_file(path: Path, model):

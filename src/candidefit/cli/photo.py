@@ -184,10 +184,10 @@ def fit(
     if same_person:
         check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input
-    options = fitting.options()
     m = load_model(model)
-    check_scheme(scheme, m)
-    _warn_ignored(detection, landmarks, scheme, all_faces)
+    chosen = check_scheme(scheme, m)
+    options = fitting.options(chosen if landmarks is not None else None)
+    _warn_ignored(detection, landmarks, scheme, all_faces, image_size is not None and max_pixels is not None)
     detect = landmarks is None
     out_dir = _fit_output_dir(output, detect, "--gltf" if gltf else "--openface" if openface else None)
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
@@ -229,13 +229,17 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
     return photos
 
 
-def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool) -> None:
+def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool,
+                  max_pixels: bool) -> None:
     """One warning line for the options ``fit`` does not use: those of detection with
-    ``--landmarks``, ``--scheme`` without (the detector's points have its scheme)."""
+    ``--landmarks`` (and ``max_pixels``: ``--max-pixels`` given with ``--image-size``, no photo
+    read), ``--scheme`` without (the detector's points have its scheme)."""
     from candidefit.cli.options import ignored
 
     if landmarks is not None:
-        detection.ignored("--landmarks gives the points, nothing is detected", *(["--all-faces"] if all_faces else []))
+        also = ["--all-faces"] * all_faces + ["--max-pixels"] * max_pixels
+        detection.ignored("--landmarks gives the points, nothing is detected" if not max_pixels else
+                          "--landmarks gives the points and --image-size the size: no photo is read", *also)
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
@@ -328,7 +332,8 @@ def track(
     output: Path = typer.Option(Path("."), "-o", "--output", help="Folder of NAME_track.csv and NAME_overlay.mp4."),
     smooth: float | None = typer.Option(None, "--smooth", help="Smoothing factor of the action parameters in (0, 1] "
                                         "(default 1 = none)."),
-    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape the later frames share."),
+    settle_frames: int = typer.Option(10, "--settle-frames",  # = tracking.SHAPE_SETTLE_FRAMES
+                                      help="Frames whose median shape the later frames share."),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
     identity: str | None = typer.Option(None, "--identity", help="How the shape is fixed: auto, frames:N or a fit "
                                         "JSON FILE (default: the median of the settle frames' shapes)."),
@@ -357,15 +362,14 @@ def track(
     check_gltf(gltf)
     options = fitting.options()
     m = load_model(model)
-    held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
+    held, settles = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
     used = {**detection.used(), "detect_scale": detection.detect_scale, "identity": identity,
-            "settle_frames": settle_frames if share_shape else None}  # recorded in every entry and manifest
-    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m,
-                    options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
-                                                         detection.min_score, max_frames, video_out, columns,
-                                                         openface, gltf, identity=held),
-                    output=output, progress=progress and not json_out and source is None)
+            "settle_frames": settles}  # recorded in every entry and manifest
+    how = TrackOptions(settles or settle_frames, share_shape, warm_start, smooth, detect_every, detection.min_score,
+                       max_frames, video_out, columns, openface, gltf, identity=held)
+    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m, options=options,
+                    track=how, output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     try:
         for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):
