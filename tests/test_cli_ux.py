@@ -638,3 +638,51 @@ def test_subsets_names_the_units_the_fit_ties_and_the_unit_reporting_each(model,
     fitted = {ids[j] for j in r.parameters.estimated_animation}
     assert estimable - fitted == {j for js in d["tied_animation_units"].values() for j in js}
     assert estimable - fitted <= {ids[j] for j in r.parameters.non_estimable_animation}
+
+
+def test_fit_image_without_a_detector_names_the_detector_parameter(shared_dir):
+    from candidefit.errors import InputError
+    from candidefit.photo.pipeline import fit_image
+
+    with pytest.raises(InputError) as info:
+        fit_image(shared_dir / "images" / "einstein.jpg")
+    assert info.value.param == "detector" and str(info.value) == (
+        "no detector and no landmarks: pass detector= (candidefit.photo.detectors.make_detector()) or landmarks=")
+
+
+def test_view_of_a_folder_says_it_is_a_folder(tmp_path, capsys):
+    for folder in (tmp_path / "bout", tmp_path / "out.json"):
+        folder.mkdir()
+        code, out, err = _run(capsys, ["view", folder])
+        assert code == 2 and err == (f"candidefit: error: {folder}: cannot view a folder: give a result .json "
+                                     "(candidefit fit -o) or a track .csv or .parquet (candidefit track)\n")
+
+
+def test_landmarks_of_another_scheme_are_one_prefix_and_name_the_scheme(model, shared_dir, tmp_path, capsys):
+    import numpy as np
+
+    from candidefit import fit_landmarks
+    from candidefit.errors import InputError
+    from candidefit.photo.pipeline import fit_image
+
+    f478 = np.column_stack([np.arange(478) % 30 * 3.0 + 100, np.arange(478) // 30 * 3.0 + 100])
+    path = tmp_path / "mp478.json"
+    path.write_text(json.dumps(f478.tolist()))
+    code, out, err = _run(capsys, ["fit", "--landmarks", path, "--image", shared_dir / "images" / "einstein.jpg"])
+    assert code == 2 and err == (f"candidefit: error: {path}: 478 landmarks given, the scheme 'ibug68' has 68 points; "
+                                 "for 478 points give --scheme mediapipe478\n")
+    with pytest.raises(InputError, match=r"has 68 points; for 478 points give scheme='mediapipe478'$"):
+        fit_image(None, landmarks=path, image_size=(640, 480), model=model)
+    with pytest.raises(InputError, match=r"but the scheme 'ibug68' has 68 points; for 478 points give "
+                                         r"scheme='mediapipe478'$"):
+        fit_landmarks(f478, model=model)
+    with pytest.raises(InputError, match=r"but the scheme 'ibug68' has 68 points$"):  # no scheme of 10 points
+        fit_landmarks(f478[:10], model=model)
+
+
+@pytest.mark.parametrize("command", [["info"], ["subsets"], ["fit", "--landmarks", "x.pts", "--image-size", 9, 9]])
+def test_an_empty_model_path_is_refused_naming_the_flag(command, capsys):
+    code, out, err = _run(capsys, [*command, "--model", ""])
+    assert code == 2 and err.splitlines() == [
+        f"candidefit: error: Invalid value for '--model': an empty path: give the .wfm file (see 'candidefit "
+        f"{command[0]} --help')"]

@@ -26,7 +26,17 @@ SCHEMES = "{schemes}"
 #: The plain metavar of each of Typer's type labels (``<float>``, ``<int range>``) in ``--help``.
 _METAVARS = {"float": "FLOAT", "int": "INT", "str": "TEXT", "path": "PATH", "file": "FILE", "dir": "DIR"}
 
-ModelOpt = typer.Option(None, "--model", help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' finds).")
+def _model_path(value: str):
+    """``--model``'s path (an empty one is refused: it would be the current folder)."""
+    from pathlib import Path
+
+    if not value:
+        raise typer.BadParameter("an empty path: give the .wfm file")
+    return Path(value)
+
+
+ModelOpt = typer.Option(None, "--model", parser=_model_path, metavar="PATH",
+                        help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' finds).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 #: What ``str.splitlines`` breaks a line at, and the other control characters (C0, DEL, C1).
@@ -79,9 +89,14 @@ def flag_names() -> dict[str, str]:
 
 def cli_message(exc) -> str:
     """The one-line message of a candidefit error, its argument named by its flag
-    (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`)."""
-    flag = flag_names().get(getattr(exc, "param", None) or "")
-    return str(exc.named(flag) if flag else exc)
+    (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`) and a library hint
+    ``give NAME='VALUE'`` as ``give --FLAG VALUE``."""
+    import re
+
+    flags = flag_names()
+    flag = flags.get(getattr(exc, "param", None) or "")
+    return re.sub(r"\bgive (\w+)='([^']*)'", lambda m: f"give {flags[m[1]]} {m[2]}" if m[1] in flags else m[0],
+                  str(exc.named(flag) if flag else exc))
 
 
 def print_json(obj) -> None:

@@ -71,7 +71,8 @@ def _check_faces(source, faces) -> None:
 
 def _input_error(source, exc: Exception) -> str:
     """One line reporting ``exc`` against the input ``source``: ``SOURCE: message`` (an error naming
-    the input already is kept as it is; an unexpected exception, a bug, is shown with its type).
+    a file, the input or its landmarks file, is kept as it is; an unexpected exception, a bug, is
+    shown with its type).
 
     >>> _input_error("a.jpg", ValueError("boom"))
     'a.jpg: internal error (ValueError): boom'
@@ -79,7 +80,7 @@ def _input_error(source, exc: Exception) -> str:
     if not isinstance(exc, CandidefitError):
         return f"{source}: internal error ({type(exc).__name__}): {exc}"
     msg = cli_message(exc)
-    return msg if getattr(exc, "path", None) == str(source) else f"{source}: {msg}"
+    return msg if getattr(exc, "path", None) is not None else f"{source}: {msg}"
 
 
 MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "

@@ -22,7 +22,7 @@ from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, merge_options
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
-from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
 from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
@@ -74,7 +74,7 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
         raise InputError(f"landmarks must be an (M, 2) array, got shape {f_all.shape}", param="landmarks")
     if f_all.shape[0] != scheme.n_points:
         raise InputError(f"{f_all.shape[0]} landmarks given, but the scheme {scheme.name!r} has "
-                         f"{scheme.n_points} points", param="landmarks")
+                         f"{scheme.n_points} points{count_hint(f_all.shape[0], scheme)}", param="landmarks")
     # the usual case: every given (non-NaN) coordinate finite and in range (fmax skips NaN)
     if f_all.size and float(np.fmax.reduce(np.abs(f_all), axis=None)) <= COORDINATE_MAX_PX:
         return f_all

@@ -28,6 +28,7 @@ __all__ = [
     "shared_vertex_points",
     "all_vertices",
     "get_scheme",
+    "count_hint",
     "SCHEME_NAMES",
     "IBUG68_NAMES",
     "IBUG49_FROM_IBUG68",
@@ -491,6 +492,17 @@ def get_scheme(name_or_path, model=None) -> LandmarkScheme:
     if model is not None:
         check_scheme_vertices(scheme, model)
     return scheme
+
+
+def count_hint(n_points: int, scheme: LandmarkScheme) -> str:
+    """The end of a "wrong number of landmarks" message: the built-in scheme of ``n_points``
+    points other than ``scheme``, else nothing.
+
+    >>> count_hint(478, ibug68())
+    "; for 478 points give scheme='mediapipe478'"
+    """
+    name = next((n for n, make in _BUILT_IN.items() if make().n_points == n_points), None)
+    return f"; for {n_points} points give scheme='{name}'" if name not in (None, scheme.name) else ""
 
 
 def check_scheme_vertices(scheme: LandmarkScheme, model) -> None:

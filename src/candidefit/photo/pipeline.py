@@ -15,7 +15,7 @@ from candidefit.errors import InputError
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
-from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 from candidefit.util.files import DEFAULT_MAX_PIXELS
@@ -140,8 +140,9 @@ def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
     sch = scheme if isinstance(scheme, LandmarkScheme) else get_scheme(scheme, model)
     if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] != sch.n_points:
         where = str(landmarks) if isinstance(landmarks, (str, Path)) else None
+        hint = count_hint(lm.shape[0], sch) if lm.ndim == 2 else ""
         raise InputError(f"{lm.shape[0] if lm.ndim == 2 else lm.shape} landmarks given, the scheme "
-                         f"{sch.name!r} has {sch.n_points} points", where)
+                         f"{sch.name!r} has {sch.n_points} points{hint}", where)
     return lm, sch, time.perf_counter() - t
 
 
@@ -151,7 +152,8 @@ def _detected_faces(img, detector, model: CandideModel, timing: dict, search: Fa
     ``start``'s face size and near its box), as :func:`fit_image` lists them, and how many it found;
     sets the stage seconds in ``timing``."""
     if detector is None:
-        raise InputError("no detector and no landmarks: give landmarks or install the detector")
+        raise InputError("no detector and no landmarks: pass detector= (candidefit.photo.detectors.make_detector()) "
+                         "or landmarks=", param="detector")
     t = time.perf_counter()
     from candidefit.photo.detect import MIN_SCORE_DEFAULT, SizedDetector, select_faces
 

@@ -349,7 +349,8 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
     error, a missing default a note)."""
     path = Path(path)
     reader = READERS.get(path.suffix.lower())
-    if reader is None:
-        raise InputError(f"cannot view a {path.suffix or 'suffix-less'} file: give a result .json "
-                         "(candidefit fit -o) or a track .csv or .parquet (candidefit track)", path)
+    if reader is None or path.is_dir():
+        what = "a folder" if path.is_dir() else f"a {path.suffix or 'suffix-less'} file"
+        raise InputError(f"cannot view {what}: give a result .json (candidefit fit -o) or a track .csv or "
+                         ".parquet (candidefit track)", path)
     return reader(path, model, face=face, background=background, image=image)
