@@ -362,6 +362,18 @@ def test_a_non_finite_rotation_is_a_failed_record():
 
 
 @needs_aflw
+def test_a_negative_scale_of_the_linear_solve_is_a_fitted_face(model):
+    """aflw2000_1081's re-annotated landmarks (point 16 ~194 px off): A6's and A's linear solve give a
+    negative scale; the face is fitted (``negative_scale``), not a failed record with an InputError."""
+    from candidefit.evaluation.aflw import _AflwWorker, _face_records
+
+    face = next(f for f in read_aflw(AFLW, sets=("reannotated",)).faces if f.id == "aflw2000_1081")
+    recs = _face_records(_AflwWorker(model, ("A6", "A"), (), EOS_DIR), face)
+    assert [(r.method, r.ok, r.error) for r in recs] == [("A6", True, None), ("A", True, None)]
+    assert all(r.geodesic_deg is not None and r.se is not None for r in recs)
+
+
+@needs_aflw
 @pytest.mark.slow
 def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
     """The trial's repro: x0 = 1e12 on the first row, one warning line naming it, exit 0, the JSON

@@ -569,7 +569,7 @@ def test_rms_radius_and_the_checks_given_it():
     cam = cams.WeakPerspectiveCamera([0.0, 0.0, 0.0], 1.0, [0.0, 0.0])
     X = np.column_stack([f, np.zeros(len(f))])
     proj = f + 30.0  # a large error: rmse 42 px > 25% of 40 px
-    state = types.SimpleNamespace(camera=cam, model_points=X, p=np.zeros(79), converged=True, iterations=3)
+    state = types.SimpleNamespace(camera=cam, model_points=X, p=np.zeros(79), converged=True, iterations=3, warnings=())
     for size in (None, (640, 480), (100, 100)):
         args = (state, f, proj, 1800.0, size, [])
         assert fit_checks(*args) == fit_checks(*args, rho=rms_radius(f))

@@ -7,6 +7,7 @@ import pytest
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
+from candidefit.fit import checks
 from candidefit.fit import setup as fit_setup
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.fitting import fit_landmarks
@@ -608,6 +609,26 @@ def test_methods_choose_their_procedure_and_camera(model, face):
         fit_landmarks(f, scheme, model, method="A", camera="projective")
     assert exc.value.param == "camera"
     assert str(exc.value.named("--camera")).startswith("--camera does not apply to method A:")  # the CLI's line
+
+
+@pytest.mark.parametrize("method", ["A", "A6"])
+def test_a_negative_scale_of_the_linear_solve_is_a_warning_not_an_input_error(model, face, method):
+    """An upside-down face (the landmarks turned 180° in the image): Eq. 5's linear solve gives a
+    negative scale; the fit turns the camera 180° in the image plane (``negative_scale``), no InputError."""
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=0.5)
+    upright = fit_landmarks(f, scheme, model, method=method)
+    r = fit_landmarks(2.0 * np.nanmean(f, axis=0) - f, scheme, model, method=method)
+    assert "negative_scale" not in [w.code for w in upright.warnings]
+    w = next(w for w in r.warnings if w.code == "negative_scale")
+    assert w.message.startswith("the linear solve gave the scale -") and "np." not in w.message
+    assert r.finite and r.camera.scale > 0 and abs(r.pose.roll) > 170.0
+    assert r.diagnostics.reprojection_rmse_px < checks.MAX_RMSE_RATIO * checks.rms_radius(f[scheme.point_indices])
+    # the camera is as good as the best weak-perspective one of the fitted model points
+    best = cams.estimate_weak_perspective(r.mesh.model_points, r.mesh.landmarks, refine=True)
+    sse = float(np.sum((best.project(r.mesh.model_points) - r.mesh.landmarks) ** 2))
+    assert r.diagnostics.mse_px2 * len(r.mesh.landmarks) <= sse * (1.0 + 1e-6)
 
 
 def test_jaw_outline_is_model_data(model):

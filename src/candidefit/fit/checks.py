@@ -40,6 +40,8 @@ WARNING_CODES: dict[str, str] = {
                                 "detection)",
     "camera_degenerate": "the fitted camera is implausible: feature points at or behind it, or a "
                          "pinhole focal length outside [0.1, 30]·max(width, height), or stopped at that bound",
+    "negative_scale": "the linear solve of Eq. 5 (methods A, A6) gave a negative scale, a mirrored face: "
+                      "its camera was turned 180° in the image plane (the same projection) and refined",
     "no_head_pose": "no head pose could be estimated (the reason is given); pose is None",
     "face_turned_away": "the head pose's |yaw| exceeds 90°: the face looks away from the camera "
                         "(mirrored or misordered landmarks?)",
@@ -204,7 +206,7 @@ def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, ima
     from candidefit.fit.camera_step import degeneracy
 
     camera, X = state.camera, state.model_points
-    out: list[FitWarning] = []
+    out: list[FitWarning] = list(state.warnings)
     if numeric:
         out.append(FitWarning("numerical_warning", "; ".join(numeric)))
     if not (math.isfinite(mse) and finite_values(camera, X, proj, state.p)):

@@ -14,6 +14,7 @@ import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.fit.camera_step import initial_camera
+from candidefit.fit.checks import FitWarning
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
@@ -90,6 +91,8 @@ class FitState:
     iterations: int
     converged: bool
     lambda_used: float
+    #: what the procedure itself found wrong (:class:`~candidefit.fit.checks.FitWarning`)
+    warnings: tuple = ()
 
 
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
@@ -206,7 +209,8 @@ def _continuation(pb: Problem, solver: _Solver, run: tuple, best: tuple, it: int
 def linear(pb: Problem) -> FitState:
     """Ahlberg's Eq. 5: ``ṽ = Q̃·v̄ + D·v̄ + S·s + A·a + u`` in normalised image coordinates, orthographic;
     one linear least-squares solve of everything, then one with the shape fixed (the history: the linear
-    model's cost after each); the camera: the best weak-perspective one of the fitted model points."""
+    model's cost after each); the camera: the best weak-perspective one of the fitted model points (a
+    negative scale of the solve, a mirrored face, is turned 180° in the image plane: ``negative_scale``)."""
     setup, f = pb.setup, pb.f
     vi = setup.vertex_indices
     ks = setup.n_shape
@@ -241,9 +245,14 @@ def linear(pb: Problem) -> FitState:
     s_img = (1.0 + 0.5 * (gl[3] + gl[4])) / scale
     R = cams.R_FRONTAL @ cams.rotation_matrix(omega)
     t2 = fc - s_img * (R @ np.r_[Vc - gl[5:7], 0.0])[:2]
-    start = cams.WeakPerspectiveCamera(cams.axis_angle_from_matrix(R), s_img, t2)
+    warns: tuple = ()
+    if s_img < 0:  # -s·(R·X)[:2] = s·(Rz(180°)·R·X)[:2]: the same projection with a positive scale
+        warns = (FitWarning("negative_scale", f"the linear solve gave the scale {s_img:.3g} (a mirrored face); "
+                            "its camera was turned 180° in the image plane"),)
+        R, s_img = np.diag([-1.0, -1.0, 1.0]) @ R, -s_img
+    start = cams.WeakPerspectiveCamera(cams.axis_angle_from_matrix(R), s_img, t2) if s_img > 0 else None
     camera = best_weak_perspective(X, f, start)
-    return FitState(camera, p, X, corr, history, len(history), True, 0.0)
+    return FitState(camera, p, X, corr, history, len(history), True, 0.0, warns)
 
 
 #: The stopping rule of :func:`best_weak_perspective`: up to 50 linearisations, each with up to 8
