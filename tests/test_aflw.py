@@ -392,6 +392,22 @@ def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
 
 
 @needs_aflw
+def test_more_faces_asked_than_there_are_is_one_warning_line(tmp_path, model):
+    """``faces=5`` on a folder of 3 protocol faces: the 3 are evaluated with one warning line saying so."""
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+
+    folder = _small_copy(tmp_path, rows=3)
+    for asked in (5, 3):
+        warned: list[str] = []
+        summary, _ = run_aflw(AflwConfig(aflw=folder, sets=("pt3d68",), faces=asked, variants=("A6-WP",),
+                                         photos=False), model, warn=warned.append)
+        ours = [w for w in warned if w.startswith("faces:")]
+        line = f"faces: only 3 in the protocol faces of {folder} (5 asked); all 3 are evaluated"
+        expect = [line] if asked == 5 else []
+        assert summary["faces"] == 3 and ours == expect and [w for w in summary["warnings"] if w in ours] == expect
+
+
+@needs_aflw
 @pytest.mark.parametrize("damage", ["missing", "header"])
 def test_read_aflw_refuses_a_missing_or_malformed_file(tmp_path, damage):
     from candidefit.errors import InputError

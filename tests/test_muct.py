@@ -344,6 +344,21 @@ def test_too_few_points_depends_on_the_variants(tmp_path, model):
     assert len(warned) == 1 and "only 5 of the 47 points" in warned[0] and "at least 6" in warned[0]
 
 
+def test_more_faces_asked_than_there_are_is_one_warning_and_records_the_count_used(tmp_path, model):
+    """``faces=6`` on the 4 frontal faces of the small file: the 4 are evaluated, one warning line
+    says so, and the config records 4; ``faces=4`` and ``faces=3`` warn nothing."""
+    from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
+
+    path, _ = _small_file(tmp_path)
+    for asked, used in ((6, 4), (4, 4), (3, 3)):
+        warned: list[str] = []
+        r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP",), subset="frontal",
+                                            faces=asked), model, warn=warned.append)
+        assert r.summary["faces"] == used and r.summary["config"]["faces"] == used and r.config.faces == used
+        expect = [f"faces: only 4 in subset frontal of {path} (6 asked); all 4 are evaluated"] if asked > used else []
+        assert warned == expect and r.summary["warnings"] == expect
+
+
 def test_muct_options_are_checked(tmp_path):
     from candidefit.cli.common import cli_message
     from candidefit.evaluation.protocol import EvaluationConfig

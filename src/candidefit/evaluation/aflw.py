@@ -29,6 +29,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
+from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, stat
 from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
@@ -409,6 +410,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     assert config.aflw is not None and config.eos_dir is not None  # validated() sets them
     data = read_aflw(config.aflw, config.sets, _warn)
     faces = protocol_faces(data.faces, config.faces)
+    fewer_faces(config.faces, len(faces), f"the protocol faces of {config.aflw}", _warn)
     baselines = available_baselines(config.eos_dir, _warn)
     state = _AflwWorker(model, config.variants, baselines, config.eos_dir)
     done = map_in_workers(_run_face, faces, min(config.jobs, len(faces), usable_cpus()), state=state,

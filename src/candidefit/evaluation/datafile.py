@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "csv_rows", "number", "point_outside"]
+__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,20 @@ def skip_row(skipped: list[SkippedRow], warn: Callable[[str], None], path, line:
     row = SkippedRow(str(path), line, name, reason)
     skipped.append(row)
     warn(str(row))
+
+
+def fewer_faces(asked: int | None, n: int, where: str, warn: Callable[[str], None]) -> int | None:
+    """The face count to record of a run that asked for ``asked`` faces (None: all) of ``where``, which
+    has ``n``: ``n``, with one ``warn`` line, when that is fewer; else ``asked``.
+
+    >>> fewer_faces(600, 500, "muct.csv", print)
+    faces: only 500 in muct.csv (600 asked); all 500 are evaluated
+    500
+    """
+    if asked is None or n >= asked:
+        return asked
+    warn(f"faces: only {n} in {where} ({asked} asked); all {n} are evaluated")
+    return n
 
 
 def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the header",

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError, whole_number
+from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     SyntheticGenerator,
@@ -526,6 +527,8 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
     elif config.data == "muct":
         tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
+        where = f"subset {config.subset} of {muct_info['path']}"
+        config = replace(config, faces=fewer_faces(config.faces, len(tasks), where, _warn))
     else:
         assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
