@@ -408,6 +408,27 @@ def test_more_faces_asked_than_there_are_is_one_warning_line(tmp_path, model):
 
 
 @needs_aflw
+def test_no_photo_path_is_photos_null_and_a_missing_images_folder_one_warning_line(tmp_path, model):
+    """Without the photo path (``photos=False``, the CLI's ``--no-detect``) ``photos`` is null; with it,
+    a folder without ``images/`` (or with no image in it) is one warning line naming it, ``photos`` null."""
+    from dataclasses import replace
+
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+
+    folder = _small_copy(tmp_path, rows=2)
+    shutil.rmtree(folder / "images")
+    base = AflwConfig(aflw=folder, sets=("pt3d68",), variants=("A6-WP",))
+    for photos, make, expect in ((False, False, []), (True, False, [f"{folder / 'images'}: no such folder"]),
+                                 (True, True, [f"{folder / 'images'}: no .jpg with its .mat"])):
+        if make:
+            (folder / "images").mkdir()
+        warned: list[str] = []
+        summary, _ = run_aflw(replace(base, photos=photos), model, warn=warned.append)
+        assert "photos" in summary and summary["photos"] is None
+        assert [w for w in warned if "photo" in w] == [f"photo path left out: {e}" for e in expect]
+
+
+@needs_aflw
 @pytest.mark.parametrize("damage", ["missing", "header"])
 def test_read_aflw_refuses_a_missing_or_malformed_file(tmp_path, damage):
     from candidefit.errors import InputError

@@ -418,8 +418,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     records = [r for recs in done for r in recs]
     info = {"faces": len(faces), "rows": data.rows, "skipped": [str(s) for s in data.skipped]}
     summary = summarise_aflw(records, config, baselines, info)
-    if config.photos:
-        summary["photos"] = photo_poses(config.aflw / "images", model, _warn)
+    summary["photos"] = photo_poses(config.aflw / "images", model, _warn) if config.photos else None
     summary["warnings"] = warnings_
     summary["wall_time_s"] = time.perf_counter() - t0
     return summary, records
@@ -456,14 +455,17 @@ def _photo_row(image: Path, detector_name: str, detector, model) -> dict:
                   "geodesic_deg": geodesic_deg(R, aflw_rotation(yaw_gt, pitch_gt, roll_gt))}
 
 
-def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict:
+def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
     """The images of ``folder`` with a ``.mat`` beside them through ``fit_image`` with dlib and
     MediaPipe (DLT-S-λ, the photo path's defaults): per image and detector the AFLW angles, the
     ``.mat`` pose and the geodesic error; per detector the MAE and median geodesic error. A
-    detector that is not installed is left out with one warning line."""
+    detector that is not installed is left out with one warning line; no image: None, one line."""
     from candidefit.photo.detectors import make_detector
 
     images = sorted(p for p in Path(folder).glob("*.jpg") if p.with_suffix(".mat").is_file())
+    if not images:
+        warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
+        return None
     rows, detectors = [], []
     for name in ("dlib", "mediapipe"):
         try:
