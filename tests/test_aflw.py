@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import candidefit
 from candidefit.evaluation.aflw_data import (
     aflw_angles,
     aflw_rotation,
@@ -405,6 +406,8 @@ def test_more_faces_asked_than_there_are_is_one_warning_line(tmp_path, model):
         line = f"faces: only 3 in the protocol faces of {folder} (5 asked); all 3 are evaluated"
         expect = [line] if asked == 5 else []
         assert summary["faces"] == 3 and ours == expect and [w for w in summary["warnings"] if w in ours] == expect
+        made_by = (summary["candidefit_version"], summary["model_fingerprint"])
+        assert made_by == (candidefit.__version__, model.fingerprint)
 
 
 @needs_aflw

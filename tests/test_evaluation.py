@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+import candidefit
 from candidefit.cli.evaluate import evaluate
 from candidefit.errors import FitError, InputError
 from candidefit.evaluation.protocol import (
@@ -105,10 +106,11 @@ def test_fit_configs_cover_main_table_and_sweeps_once():
     assert FitConfig.make("A6-WP", 10.0, 0.3, 4.0).lambda_t is None  # no prior, no λ_t
 
 
-def test_json_output_has_the_issue_keys(capsys):
+def test_json_output_has_the_issue_keys(capsys, model):
     out = _run_cli(["synthetic", "--trials", "2", "--seed", "3", "--json", "--jobs", "1"], capsys)
     d = json.loads(out)
     assert d["data"] == "synthetic" and d["trials"] == 2 and d["seed"] == 3
+    assert (d["candidefit_version"], d["model_fingerprint"]) == (candidefit.__version__, model.fingerprint)
     assert list(d["variants"]) == list(VARIANTS)
     for v, s in d["variants"].items():
         assert JSON_VARIANT_KEYS <= set(s), v

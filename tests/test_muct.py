@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import candidefit
 from candidefit.errors import InputError
 from candidefit.evaluation.muct_data import (
     MUCT68_MIRROR,
@@ -357,6 +358,8 @@ def test_more_faces_asked_than_there_are_is_one_warning_and_records_the_count_us
         assert r.summary["faces"] == used and r.summary["config"]["faces"] == used and r.config.faces == used
         expect = [f"faces: only 4 in subset frontal of {path} (6 asked); all 4 are evaluated"] if asked > used else []
         assert warned == expect and r.summary["warnings"] == expect
+        made_by = (r.summary["candidefit_version"], r.summary["model_fingerprint"])
+        assert made_by == (candidefit.__version__, model.fingerprint)
 
 
 def test_muct_options_are_checked(tmp_path):

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+import candidefit
 from candidefit.evaluation.prior_study import (
     StudyConfig,
     identity_icc,
@@ -51,6 +52,7 @@ def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):
     study = run_prior_study(model, configs, subject_step=92, trials=2, frontal=24,
                             muct_path=shared_dir / "muct" / "muct68.csv")
     assert study["frontal_faces"] == 24 and study["camera_subjects"] == 2
+    assert (study["candidefit_version"], study["model_fingerprint"]) == (candidefit.__version__, model.fingerprint)
     a6, normals, hinge = study["rows"]
     assert a6["frontal_below_a6_wp"] == 0.0  # never strictly below itself
     for r in (normals, hinge):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import candidefit
 from candidefit.cli.app import main
 from candidefit.evaluation.semantics import (
     NO_CORRELATE,
@@ -170,5 +171,6 @@ def test_run_semantics_reports_one_count_of_fits_then_frames(model):
     out = run_semantics(model, faces=3, clips=("single_face",), detectors=("dlib",),
                         progress=lambda done, total: calls.append((done, total)))
     assert out["muct"]["faces"] == 3 and {t for _, t in calls} == {2 * 3 + 72}  # single_face: 72 frames
+    assert (out["candidefit_version"], out["model_fingerprint"]) == (candidefit.__version__, model.fingerprint)
     assert calls[0] == (0, 78) and calls[-1] == (78, 78)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)

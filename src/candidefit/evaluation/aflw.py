@@ -30,7 +30,7 @@ from candidefit.evaluation.aflw_data import (
     read_aflw,
 )
 from candidefit.evaluation.datafile import fewer_faces
-from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, stat
+from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, provenance, stat
 from candidefit.geometry.rotations import euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
@@ -421,7 +421,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     summary["photos"] = photo_poses(config.aflw / "images", model, _warn) if config.photos else None
     summary["warnings"] = warnings_
     summary["wall_time_s"] = time.perf_counter() - t0
-    return summary, records
+    return {**provenance(model), **summary}, records
 
 
 # ------------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
     line to ``warn``), with its fit: ``rows`` (``image``, ``detector``, ``scheme``, ``faces``,
     ``detection_s``, ``landmarks_s``, ``fit_s``, ``landmark_error`` or None, ``rmse_px``,
     ``e_flip``) and ``detectors``."""
-    from candidefit.evaluation.protocol import folder_photos
+    from candidefit.evaluation.protocol import folder_photos, provenance
     from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detectors import detector_scheme, make_detector
     from candidefit.photo.imaging import read_image
@@ -69,4 +69,4 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
                 if ann is not None:
                     row["landmark_error"] = landmark_error(face.landmarks, face.scheme, ann)
             rows.append(row)
-    return {"images": str(images), "detectors": list(made), "rows": rows}
+    return {**provenance(model), "images": str(images), "detectors": list(made), "rows": rows}

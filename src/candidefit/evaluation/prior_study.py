@@ -210,7 +210,9 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     for r in rows:
         r["frontal_below_a6_wp"] = None if ref is None else float(np.mean(
             np.array(r["frontal_mse_per_face"]) < np.array(ref["frontal_mse_per_face"])))
-    return {"rows": rows, "frontal_faces": len(data.frontal), "camera_faces": len(data.cameras),
+    from candidefit.evaluation.protocol import provenance
+
+    return {**provenance(model), "rows": rows, "frontal_faces": len(data.frontal), "camera_faces": len(data.cameras),
             "camera_subjects": len({f.info.subject for f in data.cameras}),
             "synthetic_faces": trials, "seed": seed, "subject_step": subject_step,
             "wall_time_s": time.perf_counter() - t0}

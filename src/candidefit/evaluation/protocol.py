@@ -487,6 +487,13 @@ def _load_average() -> float | None:
         return None
 
 
+def provenance(model: CandideModel) -> dict:
+    """What made a run, at the top of its JSON: ``candidefit_version`` and the model's ``model_fingerprint``."""
+    from candidefit._version import __version__
+
+    return {"candidefit_version": __version__, "model_fingerprint": model.fingerprint}
+
+
 def collecting(warn: Callable[[str], None] | None) -> tuple[list[str], Callable[[str], None]]:
     """A list of warning lines and a function that appends a line to it and passes it on to ``warn``."""
     lines: list[str] = []
@@ -552,7 +559,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     if muct_info is not None:  # the machine may be shared: the CPU time of this process and its workers, the load
         summary.update(cpu_time_s=_cpu_seconds() - cpu0, load_average={"start": load0, "end": _load_average()})
         summary["targets"] = muct_targets(summary, records)
-    return EvaluationResult(config, records, summary)
+    return EvaluationResult(config, records, {**provenance(model), **summary})
 
 
 # --- Summaries ------------------------------------------------------------------------------------

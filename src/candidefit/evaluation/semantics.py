@@ -464,7 +464,10 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
         ids = model.animation_unit_ids
         ties[name] = {ids[n]: [{"unit": ids[j], "correlation": round(t.tied[j][1], 3)} for j in js]
                       for n, js in t.groups().items()}
-    return {"units": _by_unit(sets), "muct": muct, "videos": videos, "ties": ties, "no_correlate": NO_CORRELATE,
+    from candidefit.evaluation.protocol import provenance
+
+    return {**provenance(model), "units": _by_unit(sets), "muct": muct, "videos": videos, "ties": ties,
+            "no_correlate": NO_CORRELATE,
             "aflw2000": "left out: one photo per person, so there is no within-person reference",
             "target_abs_spearman": MIN_ABS_SPEARMAN, "wall_time_s": time.perf_counter() - t0}
 
