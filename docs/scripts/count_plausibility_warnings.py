@@ -1,6 +1,6 @@
 """How often the plausibility warnings (``mesh_folded``, ``extreme_units``, ``outlier_landmark``)
-fire on clean data: the 5,000 MUCT faces (``../shared/muct``, read as ``candidefit evaluate synthetic --data
-muct`` reads them: scheme muct68 without each face's unavailable points, 480 x 640 images) and the
+fire on clean data: the 5,000 MUCT faces (``../shared/muct``, read as ``candidefit evaluate muct`` reads
+them: scheme muct68 without each face's unavailable points, 480 x 640 images) and the
 annotated photos (``../shared/images/*.pts``, scheme ibug68), for each method.
 
 Prints, per data set and method, the fits and the count and rate of each code; the faces that warn

@@ -1,5 +1,5 @@
-"""The MUCT identity transfer (issue 23) alone, without the rest of ``candidefit evaluate synthetic --data
-muct`` (which reports the same tables as ``identity_transfer``): each camera of each not mirrored
+"""The MUCT identity transfer (issue 23) alone, without the rest of ``candidefit evaluate muct``
+(which reports the same tables as ``identity_transfer``): each camera of each not mirrored
 MUCT shot held out in turn, the shape fitted jointly from the other four
 (``Fitter.fit_person``), the held-out view fitted with a shape held; markdown tables on stdout.
 
