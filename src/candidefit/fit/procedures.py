@@ -80,7 +80,8 @@ class Problem:
 class FitState:
     """What a procedure found: the camera, the parameters ``p``, the feature points'
     ``model_points`` and ``correspondences``, the cost ``history`` (the start first), the iteration
-    count, convergence and the prior weight ``lambda_used`` (after a λ_t continuation).
+    count, convergence, the prior weight ``lambda_used`` (after a λ_t continuation) and what the
+    procedure itself found wrong (``warnings``).
     """
 
     camera: Any
@@ -91,8 +92,7 @@ class FitState:
     iterations: int
     converged: bool
     lambda_used: float
-    #: what the procedure itself found wrong (:class:`~candidefit.fit.checks.FitWarning`)
-    warnings: tuple = ()
+    warnings: tuple = ()  # of FitWarning
 
 
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
