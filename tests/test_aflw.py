@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import candidefit
 from candidefit.evaluation.aflw_data import (
     aflw_angles,
     aflw_rotation,
@@ -362,6 +363,18 @@ def test_a_non_finite_rotation_is_a_failed_record():
 
 
 @needs_aflw
+def test_a_negative_scale_of_the_linear_solve_is_a_fitted_face(model):
+    """aflw2000_1081's re-annotated landmarks (point 16 ~194 px off): A6's and A's linear solve give a
+    negative scale; the face is fitted (``negative_scale``), not a failed record with an InputError."""
+    from candidefit.evaluation.aflw import _AflwWorker, _face_records
+
+    face = next(f for f in read_aflw(AFLW, sets=("reannotated",)).faces if f.id == "aflw2000_1081")
+    recs = _face_records(_AflwWorker(model, ("A6", "A"), (), EOS_DIR), face)
+    assert [(r.method, r.ok, r.error) for r in recs] == [("A6", True, None), ("A", True, None)]
+    assert all(r.geodesic_deg is not None and r.se is not None for r in recs)
+
+
+@needs_aflw
 @pytest.mark.slow
 def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
     """The trial's repro: x0 = 1e12 on the first row, one warning line naming it, exit 0, the JSON
@@ -377,6 +390,45 @@ def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
     assert len(hits) == 1 and f"landmarks_pt3d68.csv:2: skipping row ({rid}): point 0 (1e+12," in hits[0]
     out = json.loads(child.stdout)
     assert out["skipped"] == 2 and out["faces"] == 2
+
+
+@needs_aflw
+def test_more_faces_asked_than_there_are_is_one_warning_line(tmp_path, model):
+    """``faces=5`` on a folder of 3 protocol faces: the 3 are evaluated with one warning line saying so."""
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+
+    folder = _small_copy(tmp_path, rows=3)
+    for asked in (5, 3):
+        warned: list[str] = []
+        summary, _ = run_aflw(AflwConfig(aflw=folder, sets=("pt3d68",), faces=asked, variants=("A6-WP",),
+                                         photos=False), model, warn=warned.append)
+        ours = [w for w in warned if w.startswith("faces:")]
+        line = f"faces: only 3 in the protocol faces of {folder} (5 asked); all 3 are evaluated"
+        expect = [line] if asked == 5 else []
+        assert summary["faces"] == 3 and ours == expect and [w for w in summary["warnings"] if w in ours] == expect
+        made_by = (summary["candidefit_version"], summary["model_fingerprint"])
+        assert made_by == (candidefit.__version__, model.fingerprint)
+
+
+@needs_aflw
+def test_no_photo_path_is_photos_null_and_a_missing_images_folder_one_warning_line(tmp_path, model):
+    """Without the photo path (``photos=False``, the CLI's ``--no-detect``) ``photos`` is null; with it,
+    a folder without ``images/`` (or with no image in it) is one warning line naming it, ``photos`` null."""
+    from dataclasses import replace
+
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+
+    folder = _small_copy(tmp_path, rows=2)
+    shutil.rmtree(folder / "images")
+    base = AflwConfig(aflw=folder, sets=("pt3d68",), variants=("A6-WP",))
+    for photos, make, expect in ((False, False, []), (True, False, [f"{folder / 'images'}: no such folder"]),
+                                 (True, True, [f"{folder / 'images'}: no .jpg with its .mat"])):
+        if make:
+            (folder / "images").mkdir()
+        warned: list[str] = []
+        summary, _ = run_aflw(replace(base, photos=photos), model, warn=warned.append)
+        assert "photos" in summary and summary["photos"] is None
+        assert [w for w in warned if "photo" in w] == [f"photo path left out: {e}" for e in expect]
 
 
 @needs_aflw

@@ -71,7 +71,8 @@ def _check_faces(source, faces) -> None:
 
 def _input_error(source, exc: Exception) -> str:
     """One line reporting ``exc`` against the input ``source``: ``SOURCE: message`` (an error naming
-    the input already is kept as it is; an unexpected exception, a bug, is shown with its type).
+    a file, the input or its landmarks file, is kept as it is; an unexpected exception, a bug, is
+    shown with its type).
 
     >>> _input_error("a.jpg", ValueError("boom"))
     'a.jpg: internal error (ValueError): boom'
@@ -79,7 +80,7 @@ def _input_error(source, exc: Exception) -> str:
     if not isinstance(exc, CandidefitError):
         return f"{source}: internal error ({type(exc).__name__}): {exc}"
     msg = cli_message(exc)
-    return msg if getattr(exc, "path", None) == str(source) else f"{source}: {msg}"
+    return msg if getattr(exc, "path", None) is not None else f"{source}: {msg}"
 
 
 MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "
@@ -184,10 +185,10 @@ def fit(
     if same_person:
         check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input
-    options = fitting.options()
     m = load_model(model)
-    check_scheme(scheme, m)
-    _warn_ignored(detection, landmarks, scheme, all_faces)
+    chosen = check_scheme(scheme, m)
+    options = fitting.options(chosen if landmarks is not None else None)
+    _warn_ignored(detection, landmarks, scheme, all_faces, image_size is not None and max_pixels is not None)
     detect = landmarks is None
     out_dir = _fit_output_dir(output, detect, "--gltf" if gltf else "--openface" if openface else None)
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
@@ -229,13 +230,17 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
     return photos
 
 
-def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool) -> None:
+def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool,
+                  max_pixels: bool) -> None:
     """One warning line for the options ``fit`` does not use: those of detection with
-    ``--landmarks``, ``--scheme`` without (the detector's points have its scheme)."""
+    ``--landmarks`` (and ``max_pixels``: ``--max-pixels`` given with ``--image-size``, no photo
+    read), ``--scheme`` without (the detector's points have its scheme)."""
     from candidefit.cli.options import ignored
 
     if landmarks is not None:
-        detection.ignored("--landmarks gives the points, nothing is detected", *(["--all-faces"] if all_faces else []))
+        also = ["--all-faces"] * all_faces + ["--max-pixels"] * max_pixels
+        detection.ignored("--landmarks gives the points, nothing is detected" if not max_pixels else
+                          "--landmarks gives the points and --image-size the size: no photo is read", *also)
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
@@ -328,7 +333,8 @@ def track(
     output: Path = typer.Option(Path("."), "-o", "--output", help="Folder of NAME_track.csv and NAME_overlay.mp4."),
     smooth: float | None = typer.Option(None, "--smooth", help="Smoothing factor of the action parameters in (0, 1] "
                                         "(default 1 = none)."),
-    settle_frames: int = typer.Option(10, "--settle-frames", help="Frames whose median shape the later frames share."),
+    settle_frames: int = typer.Option(10, "--settle-frames",  # = tracking.SHAPE_SETTLE_FRAMES
+                                      help="Frames whose median shape the later frames share."),
     share_shape: bool = typer.Option(True, "--share-shape/--no-share-shape", help="Fix the shape once settled."),
     identity: str | None = typer.Option(None, "--identity", help="How the shape is fixed: auto, frames:N or a fit "
                                         "JSON FILE (default: the median of the settle frames' shapes)."),
@@ -357,15 +363,14 @@ def track(
     check_gltf(gltf)
     options = fitting.options()
     m = load_model(model)
-    held, settle_frames = parse_identity(identity, settle_frames, share_shape, m)
+    held, settles = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
     used = {**detection.used(), "detect_scale": detection.detect_scale, "identity": identity,
-            "settle_frames": settle_frames if share_shape else None}  # recorded in every entry and manifest
-    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m,
-                    options=options, track=TrackOptions(settle_frames, share_shape, warm_start, smooth, detect_every,
-                                                         detection.min_score, max_frames, video_out, columns,
-                                                         openface, gltf, identity=held),
-                    output=output, progress=progress and not json_out and source is None)
+            "settle_frames": settles}  # recorded in every entry and manifest
+    how = TrackOptions(settles or settle_frames, share_shape, warm_start, smooth, detect_every, detection.min_score,
+                       max_frames, video_out, columns, openface, gltf, identity=held)
+    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m, options=options,
+                    track=how, output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     try:
         for video, (name, note) in zip(videos, output_names([Path(v).stem for v in videos]), strict=True):
@@ -487,13 +492,15 @@ def _track_entry(res) -> dict:
 
 
 def find_demo_images() -> Path:
-    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images``, else ``../shared/images``
-    beside the checkout or the current folder (none: an InputError)."""
+    """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images`` when the variable is set (only
+    it, as ``evaluate real``), else ``../shared/images`` beside the checkout or the current folder
+    (none: an InputError)."""
     from candidefit.util.paths import shared_dir
 
-    candidates = [c for c in (env_shared("images"),) if c is not None]
-
-    candidates += [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    env = env_shared("images")
+    if env is not None:
+        return env
+    candidates = [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):
             return c
@@ -541,13 +548,14 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
     """The folder of ``demo``'s photos (``--images``, else :func:`find_demo_images`) and the
     names of those of :data:`DEMO_IMAGES` in it (none: an error naming the folder)."""
     folder = images_dir if images_dir is not None else find_demo_images()
+    given = "--images" if images_dir is not None else "CANDIDEFIT_SHARED"
     if not folder.exists():
-        raise InputError("--images: no such folder", folder)
+        raise InputError(f"{given}: no such folder", folder)
     if not folder.is_dir():
-        raise InputError("--images: not a folder", folder)
+        raise InputError(f"{given}: not a folder", folder)
     names = [n for n in DEMO_IMAGES if (folder / n).is_file()]
     if not names:
-        raise InputError(f"--images: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
+        raise InputError(f"{given}: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     return folder, names
 
 

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError, whole_number
+from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     SyntheticGenerator,
@@ -486,6 +487,13 @@ def _load_average() -> float | None:
         return None
 
 
+def provenance(model: CandideModel) -> dict:
+    """What made a run, at the top of its JSON: ``candidefit_version`` and the model's ``model_fingerprint``."""
+    from candidefit._version import __version__
+
+    return {"candidefit_version": __version__, "model_fingerprint": model.fingerprint}
+
+
 def collecting(warn: Callable[[str], None] | None) -> tuple[list[str], Callable[[str], None]]:
     """A list of warning lines and a function that appends a line to it and passes it on to ``warn``."""
     lines: list[str] = []
@@ -526,6 +534,8 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
     elif config.data == "muct":
         tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
+        where = f"subset {config.subset} of {muct_info['path']}"
+        config = replace(config, faces=fewer_faces(config.faces, len(tasks), where, _warn))
     else:
         assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
@@ -549,7 +559,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     if muct_info is not None:  # the machine may be shared: the CPU time of this process and its workers, the load
         summary.update(cpu_time_s=_cpu_seconds() - cpu0, load_average={"start": load0, "end": _load_average()})
         summary["targets"] = muct_targets(summary, records)
-    return EvaluationResult(config, records, summary)
+    return EvaluationResult(config, records, {**provenance(model), **summary})
 
 
 # --- Summaries ------------------------------------------------------------------------------------
