@@ -485,11 +485,12 @@ class Fitter:
         return replace(problem, setup=self._prepared_for(False).setup)
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
-        """A fit of Eq. 10 that ended folded, refitted from the neutral expression and an estimated
-        camera (by Eq. 9 alone when it was warm-started, then with the fold hinge of each weight of
-        :data:`UNFOLD_HINGE_WEIGHTS`) until a refit is fold-free; the refit with the fewest folds is
-        kept if it has fewer than the fit and a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO`
-        times the fit's (docs/estimator.md, "Folds")."""
+        """A fit of Eq. 10 that ended folded, refitted with an estimated camera (a warm-started fit
+        first from its warm start with the fold hinge of each weight of :data:`UNFOLD_HINGE_WEIGHTS`,
+        then from the neutral expression by Eq. 9 alone; every fit then from the neutral expression
+        with the hinge) until a refit is fold-free; the refit with the fewest folds is kept if it has
+        fewer than the fit and a landmark error at most :data:`UNFOLD_MAX_MSE_RATIO` times the fit's
+        (docs/research/estimator.md, "Folds")."""
         p0 = problem.p0.copy()
         p0[problem.setup.n_shape:] = 0.0
         warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))

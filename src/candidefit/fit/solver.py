@@ -166,7 +166,7 @@ class _Solver:
         x, J_points, J_params = cam.linearize(self.X)
         L = self._basis
         if L is not None:
-            J_params = J_params @ L
+            J_params = (J_params.reshape(-1, L.shape[0]) @ L).reshape(J_params.shape)  # one product
         H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self._ridge_args, self.mu,
                                           blocks, nc, at)
         p_free = p[setup.free] if self.ridge is not None else None
