@@ -174,3 +174,14 @@ def test_run_semantics_reports_one_count_of_fits_then_frames(model):
     assert (out["candidefit_version"], out["model_fingerprint"]) == (candidefit.__version__, model.fingerprint)
     assert calls[0] == (0, 78) and calls[-1] == (78, 78)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)
+
+
+def test_muct_semantics_says_when_fewer_faces_are_there_than_asked(model, shared_dir, tmp_path):
+    """A MUCT table of 4 faces with faces=10: one warning line, the 4 evaluated and recorded."""
+    rows = (shared_dir / "muct" / "muct68.csv").read_text().splitlines()[:5]
+    table = tmp_path / "muct68.csv"
+    table.write_text("\n".join(rows) + "\n")
+    lines: list[str] = []
+    out = muct_semantics(model, faces=10, muct=table, warn=lines.append)
+    assert out["faces"] == 4
+    assert lines == ["faces: only 4 in the MUCT table (10 asked); all 4 are evaluated"]

@@ -276,15 +276,17 @@ def check_faces(faces: int | None) -> None:
 
 def muct_semantics(model: CandideModel, faces: int | None = None,
                    progress: Callable[[int, int | None], None] | None = None, muct=None,
-                   experiment: Experiment | None = None) -> dict:
+                   experiment: Experiment | None = None, warn: Callable[[str], None] = lambda line: None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
     images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``,
-    with the research settings ``experiment`` if given)."""
+    with the research settings ``experiment`` if given); ``warn``: faces asked beyond the data's."""
+    from candidefit.evaluation.datafile import fewer_faces
     from candidefit.evaluation.muct_data import read_muct
 
     check_faces(faces)
     scheme = get_scheme("muct68", model)
     data = read_muct(muct, scheme, warn=lambda line: None)
+    fewer_faces(faces, len(data.faces), "the MUCT table", warn)
     chosen = data.faces[:faces] if faces is not None else data.faces
     subjects = np.array([f.info.subject for f in chosen])
     out: dict = {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68"}
@@ -454,7 +456,8 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
         fits[0] = n or 0
         progress(k, fits[0] + frames)  # type: ignore[misc]
 
-    muct = muct_semantics(model, faces, None if progress is None else muct_step, experiment=experiment)
+    muct = muct_semantics(model, faces, None if progress is None else muct_step, experiment=experiment,
+                          warn=warn or (lambda line: None))
     videos = video_semantics(model, clips, detectors, warn, None if progress is None else
                              lambda k, _n: progress(fits[0] + k, fits[0] + frames), experiment)
     sets = {"muct": muct["reported"], **{k: v["units"] for k, v in videos.items()}}
