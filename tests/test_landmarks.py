@@ -535,3 +535,22 @@ def test_csv_header_errors_name_the_line(tmp_path, text, line, match):
     with pytest.raises(InputError, match=match) as ei:
         read_landmarks(p)
     assert ei.value.line == line and ei.value.path == str(p)
+
+
+@pytest.mark.parametrize("items, expected", [
+    ([{"index": 1, "x": 3, "y": 4}, {"index": 0, "x": 1, "y": 2}], [[1, 2], [3, 4]]),  # by index
+    ([{"x": 3, "y": 4, "z": 1}, {"x": 1, "y": 2, "z": 0}], [[3, 4], [1, 2]]),  # z ignored
+])
+def test_json_landmark_objects_are_ordered_by_their_index(tmp_path, items, expected):
+    np.testing.assert_array_equal(read_landmarks(_write(tmp_path, "a.json", json.dumps(items))), expected)
+
+
+@pytest.mark.parametrize("items, match", [
+    ([{"x": 3, "y": 4, "foo": 1}, {"x": 1, "y": 2}], "landmark 0: key 'foo' is not x, y, z or the point index"),
+    ([{"id": 1, "x": 3, "y": 4}, [1, 2]], "landmark 1 has no point index, other landmarks have one"),
+    ([{"index": 1.5, "x": 3, "y": 4}], "landmark 0: point index 1.5 is not a whole number"),
+])
+def test_json_landmark_objects_with_keys_that_could_reorder_them_are_refused(tmp_path, items, match):
+    """An index key was ignored (the points taken in list order); now used, or refused if unknown."""
+    with pytest.raises(InputError, match=match):
+        read_landmarks(_write(tmp_path, "a.json", json.dumps(items)))

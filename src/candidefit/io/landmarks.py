@@ -212,10 +212,12 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     if not obj:
         raise InputError("empty landmark list", path, line_of(start))
     offsets = _json_children(text, start, dec)
-    pts, lns = [], []
+    pts, lns, idx = [], [], []
     for k, (item, off) in enumerate(zip(obj, offsets, strict=True)):
         ln = line_of(off)
-        if isinstance(item, dict) and "x" in item and "y" in item:
+        is_object = isinstance(item, dict) and "x" in item and "y" in item
+        idx.append(_object_index(item, k, path, ln) if is_object else None)
+        if is_object:
             item = [item["x"], item["y"]]
         if not isinstance(item, list) or len(item) != 2:
             raise InputError(f"landmark {k} must be [x, y], found {json.dumps(item)[:40]}", path, ln)
@@ -232,7 +234,31 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             row.append(x)
         pts.append(row)
         lns.append(ln)
-    return np.array(pts, dtype=np.float64).reshape(-1, 2), lns
+    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
+    given = [j for j in idx if j is not None]
+    if not given:
+        return out, lns
+    if len(given) != len(pts):
+        k = idx.index(None)
+        raise InputError(f"landmark {k} has no point index, other landmarks have one", path, lns[k])
+    order = _index_order(given, lns, path)
+    return out[order], [lns[k] for k in order]
+
+
+def _object_index(item: dict, k: int, path: Path, line: int) -> int | None:
+    """The point index of a JSON landmark object (``index``, ``point``, ``i`` or ``id``; None:
+    none); InputError for another key than x, y, z and the index (it could reorder the points)."""
+    extra = [key for key in item if key not in ("x", "y", "z")]
+    if not extra:
+        return None
+    if len(extra) > 1 or extra[0] not in _INDEX_NAMES:
+        bad = next((key for key in extra if key not in _INDEX_NAMES), extra[-1])
+        raise InputError(f"landmark {k}: key {bad!r} is not x, y, z or the point index ({', '.join(_INDEX_NAMES)})",
+                         path, line)
+    j = item[extra[0]]
+    if isinstance(j, bool) or not isinstance(j, int):
+        raise InputError(f"landmark {k}: point index {json.dumps(j)[:20]} is not a whole number", path, line)
+    return j
 
 
 _READERS = (".pts", ".csv", ".json")
