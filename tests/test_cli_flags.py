@@ -117,6 +117,7 @@ def test_contour_of_a_scheme_without_contour_points_is_one_warning(pts, tmp_path
 
 
 def test_max_pixels_without_a_photo_is_one_warning(pts, shared_dir, capsys):
+    pytest.importorskip("cv2")  # the second half reads a photo
     code, out, err = _run(capsys, ["fit", "--landmarks", pts, "--image-size", 640, 480, "--max-pixels", 5,
                                    "--cnn", "--json"])
     assert code == 0 and _warnings(err) == ["candidefit: warning: --cnn and --max-pixels are ignored: --landmarks "

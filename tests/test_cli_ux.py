@@ -641,6 +641,7 @@ def test_subsets_names_the_units_the_fit_ties_and_the_unit_reporting_each(model,
 
 
 def test_fit_image_without_a_detector_names_the_detector_parameter(shared_dir):
+    pytest.importorskip("cv2")  # reads a photo
     from candidefit.errors import InputError
     from candidefit.photo.pipeline import fit_image
 
@@ -659,6 +660,7 @@ def test_view_of_a_folder_says_it_is_a_folder(tmp_path, capsys):
 
 
 def test_landmarks_of_another_scheme_are_one_prefix_and_name_the_scheme(model, shared_dir, tmp_path, capsys):
+    pytest.importorskip("cv2")  # reads a photo
     import numpy as np
 
     from candidefit import fit_landmarks
