@@ -110,7 +110,7 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
     solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, ridge=pb.ridge_weights(),
-                     contour=rematch and dynamic)
+                     contour=rematch and dynamic, rho=pb.rho if math.isfinite(pb.rho) else None)
     return solver, corr, dynamic
 
 

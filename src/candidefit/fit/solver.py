@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.fit.checks import rms_radius
 from candidefit.fit.contour import _Corr, projected_outline
 from candidefit.fit.kernels import (
     Contour,
@@ -50,15 +51,17 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, ridge: np.ndarray | None = None, contour: bool = False):
+                 prior: PriorTerm | None = None, *, ridge: np.ndarray | None = None, contour: bool = False,
+                 rho: float | None = None):
         self.setup = setup
         self.term = prior if prior is not None else setup.prior.term("normals")
         self.f = np.ascontiguousarray(f, dtype=float)
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
         self.camera = camera
-        #: the camera steps' basis (Camera.step_basis; None: its parameters)
-        self._basis = camera.step_basis(self.f)
+        #: the camera steps' basis in the feature points' frame (Camera.step_basis; None: its parameters);
+        #: ``rho``: their RMS radius, when the caller has it
+        self._basis = camera.step_basis(self.f.mean(axis=0), rms_radius(self.f) if rho is None else rho)
         self.p = np.array(p, dtype=float)
         self.mu = _MU0
         self.last_cost = float("nan")

@@ -51,7 +51,7 @@ class Camera(Protocol):
     def linearize(self, X: Any) -> tuple: ...  # (x, jacobian_points, jacobian_params)
     def bounds(self) -> tuple[np.ndarray, np.ndarray]: ...  # (lower, upper) per parameter
     def stepped(self, delta: Any) -> Self: ...  # params + delta within bounds; InputError if invalid
-    def step_basis(self, x: np.ndarray) -> np.ndarray | None: ...  # steps' basis for image points x, or None
+    def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray | None: ...  # steps' basis, or None
     def to_dict(self) -> dict: ...
 
     @classmethod
@@ -160,10 +160,10 @@ class _CameraBase:
         """Projections, ``d x / d X`` and ``d x / d params`` at once: (x, J_points, J_params)."""
         return self.project(X), self.jacobian_points(X), self.jacobian_params(X)
 
-    def step_basis(self, x: np.ndarray) -> np.ndarray | None:
-        """The basis ``L`` of parameter steps ``δ = L·δ'`` in which damped Gauss–Newton on the image
-        points ``x`` (N, 2) does not depend on their translation and scale; None: the parameters
-        themselves are such a basis."""
+    def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray | None:
+        """The basis ``L`` of parameter steps ``δ = L·δ'`` in which damped Gauss–Newton on image points
+        of centroid ``centre`` (2,) and RMS radius ``radius`` does not depend on their translation and
+        scale; None: the parameters themselves are such a basis."""
         return None
 
     def _delta(self, delta: Any, what: str = "step delta", param: str | None = "delta") -> np.ndarray:

@@ -111,17 +111,17 @@ class ProjectiveCamera(_CameraBase):
         d = self._delta(delta)
         return self._unchecked(P=_readonly(self.P + d.reshape(3, 4)))
 
-    def step_basis(self, x: np.ndarray) -> np.ndarray:
-        """``kron(T⁻¹, I₄)``: steps of ``T·P`` for ``T`` the similarity that moves ``x`` to zero mean
-        and unit RMS radius (H&Z §4.4.4's normalisation), so that the camera's columns do not grow
-        with the points' distance from the image origin.
+    def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray:
+        """``kron(T⁻¹, I₄)``: steps of ``T·P`` for ``T`` the similarity that moves the image points of
+        centroid ``centre`` and RMS radius ``radius`` to zero mean and unit RMS radius (H&Z §4.4.4's
+        normalisation), so that the camera's columns do not grow with the points' distance from the
+        image origin.
 
-        >>> ProjectiveCamera(np.eye(3, 4)).step_basis(np.array([[9.0, 5], [11, 5]]))[:4, 8:].diagonal().tolist()
+        >>> ProjectiveCamera(np.eye(3, 4)).step_basis(np.array([10.0, 5.0]), 1.0)[:4, 8:].diagonal().tolist()
         [10.0, 10.0, 10.0, 10.0]
         """
-        c = x.mean(axis=0)
-        s = math.sqrt(float(np.mean(np.sum((x - c) ** 2, axis=1)))) or 1.0
-        return np.kron(np.array([[s, 0.0, c[0]], [0.0, s, c[1]], [0.0, 0.0, 1.0]]), np.eye(4))
+        s = radius or 1.0
+        return np.kron(np.array([[s, 0.0, centre[0]], [0.0, s, centre[1]], [0.0, 0.0, 1.0]]), np.eye(4))
 
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2) (the compiled
