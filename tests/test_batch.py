@@ -673,12 +673,24 @@ def test_hooks_must_be_batch_hooks(dask_env, shared_dir, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_cli_min_score_nan_refused(dask_env, shared_dir, tmp_path, capsys):
+@pytest.mark.parametrize("args, message", [
+    (["--min-score", "nan"], "--min-score must be a finite number, got nan"),
+    (["--upsample", "9"], "--upsample must be an integer from 0 to 4 (or a list of them), got 9"),
+    (["--detector", "mediapipe", "--cnn"], "--cnn is a setting of the dlib detector, not of mediapipe"),
+])
+def test_cli_detection_options_refused_before_any_row(dask_env, shared_dir, tmp_path, capsys, args, message):
+    """batch checks the detection options once, by their flags, before any worker (not one failed
+    row per photo in the library's words)."""
     from candidefit.cli.app import main
 
     out = tmp_path / "o"
-    assert main(["batch", str(shared_dir / "images" / "obama.jpg"), "--min-score", "nan", "-o", str(out),
-                 "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip().splitlines() == [
-        "candidefit: error: --min-score must be a finite number, got nan"]
+    assert main(["batch", str(shared_dir / "images" / "obama.jpg"), *args, "-o", str(out), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"candidefit: error: {message}"]
     assert not out.exists()
+
+
+def test_detector_spec_settings_checked_by_the_library(dask_env, shared_dir, tmp_path):
+    with pytest.raises(InputError) as err:
+        batch.run([str(shared_dir / "images" / "obama.jpg")], tmp_path / "o",
+                  batch.BatchConfig(detector=batch.DetectorSpec(upsample=9)))
+    assert err.value.param == "upsample" and not (tmp_path / "o").exists()

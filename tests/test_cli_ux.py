@@ -146,7 +146,11 @@ def test_an_option_error_is_one_line_before_any_input(small_photo, tmp_path, cap
     (["--min-score", "nan"], "--min-score must be a finite number, got nan"),
     (["--detect-scale", 7], "--detect-scale must be 'auto' or a number in (0, 1], got '7'"),
     (["--detector", "bogus"], "--detector must be one of dlib, mediapipe, got 'bogus'"),
-    (["--detector", "mediapipe", "--cnn"], "--upsample and cnn are settings of the dlib detector, not of mediapipe"),
+    (["--detector", "mediapipe", "--cnn"], "--cnn is a setting of the dlib detector, not of mediapipe"),
+    (["--upsample", 2, "--cnn", "--detector", "mediapipe"],
+     "--upsample and --cnn are settings of the dlib detector, not of mediapipe"),
+    (["--detector", "MediaPipe", "--cnn", "--detect-scale", 0.5],
+     "--cnn and --detect-scale are settings of the dlib detector, not of mediapipe"),
 ])
 def test_detection_options_are_checked_also_with_landmarks(shared_dir, tmp_path, capsys, args, message):
     """``fit --landmarks`` detects nothing, but its detection options are checked as with a photo

@@ -49,10 +49,10 @@ class DetectorSpec:
         return make_detector(self.name, upsample=self.upsample, cnn=self.cnn)
 
     def validated(self) -> DetectorSpec:
-        """The same spec; :class:`InputError` (``param='detector'``) for an unknown name."""
-        from candidefit.photo.detectors import detector_scheme
+        """The same spec; :class:`InputError` naming the ``param`` for an unknown name or bad settings."""
+        from candidefit.photo.detectors import check_detector_settings
 
-        detector_scheme(self.name)
+        check_detector_settings(self.name, self.upsample, self.cnn)
         return self
 
 

@@ -100,6 +100,7 @@ def batch(
     if workers is not None and not scheduler:
         workers = capped_jobs(workers, "--workers", warning_line)
     options = fitting.options()
+    detection.check()
     max_px = max_pixels_limit(max_pixels)
     check_image_size(image_size)
     m = load_model(model)

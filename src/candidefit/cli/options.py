@@ -83,6 +83,10 @@ class Detection:
 
         if self.min_score is not None and not math.isfinite(self.min_score):
             raise InputError(f"--min-score must be a finite number, got {self.min_score}")
+        dlib_only = given_flags(self, ("upsample", "cnn", "detect_scale"))
+        if dlib_only and self.detector_name.strip().lower() == "mediapipe":  # the flags given, by their names
+            settings = "is a setting" if len(dlib_only) == 1 else "are settings"
+            raise InputError(f"{_listed(dlib_only)} {settings} of the dlib detector, not of mediapipe")
         check_detector_settings(self.detector_name, self.upsample, self.cnn, self.detect_scale)
 
     def detector(self, tracking: bool = False):
@@ -118,11 +122,15 @@ def given_flags(group: Fitting | Detection, names: tuple[str, ...] | None = None
             if (names is None or f.name in names) and getattr(group, f.name) != f.default]
 
 
+def _listed(flags: list[str]) -> str:
+    """``A``, ``A and B``, ``A, B and C``."""
+    return flags[0] if len(flags) == 1 else f"{', '.join(flags[:-1])} and {flags[-1]}"
+
+
 def ignored(flags: list[str], why: str) -> None:
     """One warning line ``FLAGS ignored: WHY`` when ``flags`` is not empty."""
     if flags:
-        names = flags[0] if len(flags) == 1 else f"{', '.join(flags[:-1])} and {flags[-1]} are"
-        warning_line(f"{names if len(flags) > 1 else names + ' is'} ignored: {why}")
+        warning_line(f"{_listed(flags)} {'is' if len(flags) == 1 else 'are'} ignored: {why}")
 
 
 #: The parameter of a command that :func:`shared_options` expands, and its class.
