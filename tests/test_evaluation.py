@@ -353,6 +353,39 @@ def test_cli_real_reads_candidefit_shared_by_default(shared_dir, tmp_path, capsy
     assert d["config"]["images"] == str(tmp_path / "images")
 
 
+@pytest.mark.parametrize("args, env, message", [
+    (["real"], "empty", "{env}/images: CANDIDEFIT_SHARED: no annotated photo in the folder"),
+    (["real", "--detector", "mediapipe"], "no images", "{env}/images: CANDIDEFIT_SHARED: not a directory"),
+    (["real"], None, "{shared}/images: the default of --images: not a directory"),
+    (["real", "--images", "{env}"], "empty", "{env}: --images: no annotated photo in the folder"),
+    (["muct"], None, "{shared}/muct/muct68.csv: the default of --muct: MUCT landmark file not found"),
+    (["aflw2000"], None, "{shared}/aflw2000: the default of --aflw: not a directory"),
+])
+def test_cli_a_default_folder_is_named_by_where_it_came_from(model_path, tmp_path, capsys, monkeypatch, args, env,
+                                                            message):
+    """A data folder the user did not give is named CANDIDEFIT_SHARED (set: as ``demo``) or the
+    flag's default, not by the flag; a folder given is named by its flag."""
+    import candidefit.evaluation.protocol as protocol
+    import candidefit.util.paths as paths
+    from candidefit.cli.app import main
+
+    shared = tmp_path / "nowhere"
+    monkeypatch.setattr(paths, "shared_dir", lambda: shared)
+    monkeypatch.setattr(protocol, "shared_dir", lambda: shared)
+    if env is not None:
+        (tmp_path / "env").mkdir()
+        if env == "empty":
+            (tmp_path / "env" / "images").mkdir()
+        monkeypatch.setenv("CANDIDEFIT_SHARED", str(tmp_path / "env"))
+    else:
+        monkeypatch.delenv("CANDIDEFIT_SHARED", raising=False)
+    args = [a.format(env=tmp_path / "env") for a in args]
+    assert main(["evaluate", *args, "--variants", "A6-WP", "--model", str(model_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("candidefit: error: " + message.format(env=tmp_path / "env", shared=shared)), err
+    assert err.count("\n") == 1
+
+
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
     import candidefit.photo.detect as detect
     from candidefit.evaluation.protocol import real_faces

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import shlex
 import sys
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -80,6 +81,18 @@ def _data_set(name: str):
             interruptible("the evaluation was not finished")(output_kept_only_if_written(command)))
 
     return decorate
+
+
+@contextmanager
+def _default_named(param: str, source: str | None):
+    """An InputError about ``param`` names ``source`` (where its folder came from: the user did not
+    give its flag) instead of the flag; None: the flag was given."""
+    try:
+        yield
+    except InputError as exc:
+        if source is None or exc.param != param:
+            raise
+        raise exc.named(source) from None
 
 
 def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True):
@@ -182,16 +195,19 @@ def real(images: Path | None = typer.Option(None, "--images", help="Folder of ph
          no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
          json_out: bool = JsonOpt, model: Path | None = ModelOpt):
     """Photos: their .pts annotations and the faces dlib detects."""
-    images = images if images is not None else env_shared("images")  # None: the library's ../shared/images
-    if detector != "dlib":
+    env = env_shared("images") if images is None else None  # neither: the library's ../shared/images
+    source = None if images is not None else "CANDIDEFIT_SHARED" if env else "the default of --images"
+    images = images if images is not None else env
+    with _default_named("images", source):
+        if detector == "dlib":
+            _evaluation(output, json_out, model, data="real", images=images, detect=not no_detect,
+                        lambda_t=lambda_t, lambda_c=lambda_c, variants=variants, sweeps=not no_sweeps, jobs=jobs)
+            return
         from candidefit.evaluation.protocol import EvaluationConfig
 
         config = EvaluationConfig(data="real", images=images, lambda_t=lambda_t, lambda_c=lambda_c,
                                   variants=_variants(variants), jobs=jobs).validated()
         _compare_detectors(Path(config.images or "."), _prepare(output, model, jobs)[0], detector, json_out)
-        return
-    _evaluation(output, json_out, model, data="real", images=images, detect=not no_detect, lambda_t=lambda_t,
-                lambda_c=lambda_c, variants=variants, sweeps=not no_sweeps, jobs=jobs)
 
 
 @_data_set("muct")
@@ -204,8 +220,9 @@ def muct(
     jobs: int = JobsOpt, output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
 ):
     """The paper's data set: MUCT's 5,000 annotated faces (its 104-face protocol beside the paper)."""
-    _evaluation(output, json_out, model, data="muct", muct=muct, subset=subset, faces=faces, lambda_t=lambda_t,
-                lambda_c=lambda_c, variants=variants, jobs=jobs)
+    with _default_named("muct", None if muct is not None else "the default of --muct"):
+        _evaluation(output, json_out, model, data="muct", muct=muct, subset=subset, faces=faces, lambda_t=lambda_t,
+                    lambda_c=lambda_c, variants=variants, jobs=jobs)
 
 
 @_data_set("aflw2000")
@@ -224,8 +241,9 @@ def aflw2000(
     from candidefit.evaluation.aflw_report import write_aflw_report
 
     sets = AFLW_SETS if landmarks in ("both", "ibug68") else (landmarks,)  # ibug68: the old spelling's default
-    config = AflwConfig(aflw=aflw, sets=sets, faces=faces, variants=_variants(variants), jobs=jobs,
-                        photos=not no_detect).validated()
+    with _default_named("aflw", None if aflw is not None else "the default of --aflw"):
+        config = AflwConfig(aflw=aflw, sets=sets, faces=faces, variants=_variants(variants), jobs=jobs,
+                            photos=not no_detect).validated()
     m, jobs = _prepare(output, model, config.jobs)
     config = replace(config, jobs=jobs)
     _run("evaluate aflw2000", lambda bar: run_aflw(config, m, bar, warn=warning_line),
