@@ -18,7 +18,7 @@ from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
-__all__ = ["MANIFEST", "Manifest", "load_manifest", "write_manifest", "done_keys", "failed_keys", "write_partition",
+__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "failed_keys", "write_partition",
            "remove_dataset", "read", "remove_stale", "check_folder", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
@@ -136,14 +136,10 @@ def _check_units(units: Any, path: Path) -> None:
             raise InputError(f"unit {k}: items {items!r} is not a count", path)
 
 
-class Manifest(dict):
-    """The manifest's JSON object: ``format``, ``fingerprint``, ``settings``, ``units`` (``key``,
-    ``source``, ``kind``, ``items``), ``inputs`` (:mod:`candidefit.batch.inputs`), ``version``."""
-
-
-def load_manifest(out: Path) -> Manifest | None:
-    """The manifest of ``out`` (None if there is none); InputError for one that is a link or names
-    anything but partitions of ``out``."""
+def load_manifest(out: Path) -> dict | None:
+    """The manifest of ``out`` (``format``, ``fingerprint``, ``settings``, ``units``: ``key``,
+    ``source``, ``kind``, ``items``; ``inputs``: :mod:`candidefit.batch.inputs`; ``version``), None
+    if there is none; InputError for one that is a link or names anything but partitions of ``out``."""
     path = Path(out) / MANIFEST
     _check_entry(path, stat.S_IFREG)
     if not path.is_file():
@@ -155,11 +151,11 @@ def load_manifest(out: Path) -> Manifest | None:
     if not isinstance(data, dict) or data.get("format") != _FORMAT:
         raise InputError(f"not a candidefit batch manifest (format {_FORMAT!r} expected)", path)
     _check_units(data.get("units"), path)
-    return Manifest(data)
+    return data
 
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
-                   previous: Manifest | None, inputs: dict | None = None) -> Manifest:
+                   previous: dict | None, inputs: dict | None = None) -> dict:
     """Write the manifest of ``units`` and their ``inputs``' records, keeping those of ``previous``
     this plan lacks (their partitions stay part of the dataset)."""
     from candidefit._version import __version__
@@ -171,8 +167,8 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
         entries += [e for e in previous.get("units", []) if e.get("key") not in keys]
         old = previous.get("inputs")
         records = {**(old if isinstance(old, dict) else {}), **records}
-    m = Manifest(format=_FORMAT, fingerprint=fingerprint, settings=settings, units=entries, inputs=records,
-                 version=__version__)
+    m = {"format": _FORMAT, "fingerprint": fingerprint, "settings": settings, "units": entries, "inputs": records,
+         "version": __version__}
     write_file(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
     return m
 

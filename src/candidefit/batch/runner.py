@@ -33,16 +33,10 @@ LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distribute
                         "distributed.worker.multiprocessing-method": "fork"}
 
 
-def _worker_plugin_base() -> type:
-    from distributed.diagnostics.plugin import WorkerPlugin
-
-    return WorkerPlugin
-
-
 try:  # the plugin must be a WorkerPlugin for Client.register_plugin (Dask is an optional extra)
-    _PluginBase: type = _worker_plugin_base()
+    from distributed.diagnostics.plugin import WorkerPlugin as _PluginBase
 except ImportError:  # pragma: no cover - without the 'batch' extra run() refuses before any use
-    _PluginBase = object
+    _PluginBase = object  # type: ignore[assignment,misc]
 
 
 class BatchPlugin(_PluginBase):
@@ -249,7 +243,7 @@ def _failure_line(source: str, item: str | None, error: str) -> str:
     return f"{source} [{item}]: {error}" if item not in (None, source) else f"{source}: {error}"
 
 
-def _check_fingerprint(out: Path, previous: dataset.Manifest | None, fingerprint: str, settings: dict) -> None:
+def _check_fingerprint(out: Path, previous: dict | None, fingerprint: str, settings: dict) -> None:
     if previous is None or previous.get("fingerprint") == fingerprint:
         return
     old, new = _flat(previous.get("settings", {})), _flat(settings)
@@ -422,10 +416,10 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary.units, summary.units_run = len(units), len(todo)
-    if not todo:
-        job.progress(done, total)
     if todo:
         _run_units(job, todo, summary, done, total)
+    else:
+        job.progress(done, total)
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
@@ -448,8 +442,8 @@ def _planned(inputs, config, warn) -> list:
     return units
 
 
-def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) -> int:
-    """Send ``todo`` to the cluster and write each partition as it comes back; the items done."""
+def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) -> None:
+    """Send ``todo`` to the cluster and write each partition as it comes back."""
     from distributed import as_completed
 
     with _Cluster(job.scheduler, job.workers) as c:
@@ -479,7 +473,6 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
             job.progress(done, total)
         with suppress(Exception):  # a measurement, never a reason to fail
             summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
-    return done
 
 
 def _error_partition(unit, model, exc: BaseException) -> bytes:

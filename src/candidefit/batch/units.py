@@ -17,19 +17,14 @@ from candidefit.errors import CandidefitError, InputError
 __all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "VideoRange", "FailedInput",
            "SkippedRows", "FACE_COLUMNS", "error_message", "face_row", "face_rows"]
 
-#: The columns of a row, before the shape and animation parameters (their short ids ``SU0`` …
-#: ``SU13``, ``AUV0``, ``FAP3`` …: :func:`parameter_columns`) and :data:`TAIL_COLUMNS`.
+#: The columns of a row, before the shape and animation parameters (the model's short ids ``SU0`` …
+#: ``SU13``, ``AUV0``, ``FAP3`` …) and :data:`TAIL_COLUMNS`.
 FACE_COLUMNS = ("chunk", "row", "source", "item", "line", "frame", "time_s", "face", "n_detected",
                 "box_x0", "box_y0", "box_x1", "box_y1", "score",
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal")
 #: The columns after the parameters.
 TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converged", "method", "warnings",
                 "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s", "error")
-
-
-def parameter_columns(model) -> tuple[list[str], list[str]]:
-    """The columns of the shape and animation parameters: their short ids (``SU0``, ``AUV11``, ...)."""
-    return list(model.shape_unit_ids), list(model.animation_unit_ids)
 
 
 def error_message(exc: BaseException) -> str:
@@ -58,30 +53,24 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
 def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, scores: list, timings: list,
               errors: list) -> list[dict[str, Any]]:
     """The rows of many faces (each list one entry per row), the parameter columns made at once."""
-    shape_ids, anim_ids = parameter_columns(model)
-    fitted = [r for r in results if r is not None]
-    params = (np.array([np.concatenate([r.parameters.s, r.parameters.a]) for r in fitted], dtype=float).tolist()
-              if fitted else [])
-    nan_params = dict.fromkeys(shape_ids + anim_ids, math.nan)
-    ids = shape_ids + anim_ids
-    out, j = [], 0
+    from candidefit.photo.rows import se_columns
+
+    ids = (*model.shape_unit_ids, *model.animation_unit_ids)
+    fitted = [np.concatenate([r.parameters.s, r.parameters.a]) for r in results if r is not None]
+    params = iter(np.array(fitted, dtype=float).tolist())
+    out = []
     for base, result, box, score, timing, error in zip(bases, results, boxes, scores, timings, errors, strict=True):
         row: dict[str, Any] = {"line": None, "frame": 0, "time_s": math.nan, "face": -1, "n_detected": None,
-                               "item": None, **base}
+                               "item": None, **base, "score": _float(score), "error": error, "t_pose_s": math.nan}
+        box = box if box is not None else (None,) * 4
+        row.update(zip(("box_x0", "box_y0", "box_x1", "box_y1"), map(_float, box), strict=True))
         timing = timing or {}
-        box = box if box is not None else (math.nan,) * 4
-        row.update(box_x0=_float(box[0]), box_y0=_float(box[1]), box_x1=_float(box[2]), box_y1=_float(box[3]),
-                   score=_float(score), error=error,
-                   t_read_s=_float(timing.get("read")), t_detection_s=_float(timing.get("detection")),
-                   t_landmarks_s=_float(timing.get("landmarks")), t_fit_s=_float(timing.get("fit")), t_pose_s=math.nan)
+        row.update((f"t_{stage}_s", _float(timing.get(stage))) for stage in ("read", "detection", "landmarks", "fit"))
         if result is None:
-            from candidefit.photo.rows import se_columns
-
-            row.update(dict.fromkeys(_RESULT_NAN + tuple(se_columns(model)), math.nan), e_flip=None, converged=None,
-                       method=None, warnings="", **nan_params)
+            row.update(dict.fromkeys((*_RESULT_NAN, *se_columns(model), *ids), math.nan), e_flip=None, converged=None,
+                       method=None, warnings="")
         else:
-            row.update(_result_values(result, model), **dict(zip(ids, params[j], strict=True)))
-            j += 1
+            row.update(_result_values(result, model), **dict(zip(ids, next(params), strict=True)))
         out.append(row)
     return out
 

@@ -17,7 +17,6 @@ from candidefit.batch.units import (
     WorkUnit,
     error_message,
     face_row,
-    parameter_columns,
 )
 from candidefit.fit.options import FitOptions
 from candidefit.io.tablefiles import parquet_bytes
@@ -155,8 +154,7 @@ def columns(model) -> list[str]:
     """The dataset's columns, in order (without the ``input`` partition column)."""
     from candidefit.photo.rows import se_columns
 
-    shape, animation = parameter_columns(model)
-    return list(FACE_COLUMNS) + shape + animation + se_columns(model) + list(TAIL_COLUMNS)
+    return [*FACE_COLUMNS, *model.shape_unit_ids, *model.animation_unit_ids, *se_columns(model), *TAIL_COLUMNS]
 
 
 def arrow_schema(model, grouped: bool = False):

@@ -251,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:  # outside Typer's own handling (which gives status 130)
             return _interrupted()
         except BrokenPipeError:  # `candidefit ... | head`: the reader went away; stay quiet
-            _silence_stdout()
+            with suppress(OSError, ValueError):  # stdout to the null device: the final flush cannot fail
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 1
 
 
@@ -305,7 +306,8 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
     except Exception as exc:
         if interrupted():  # Ctrl-C that surfaced as another exception
             return _interrupted()
-        if not _is_usage_error(exc):
+        # a usage error of the parser (Typer's bundled Click or Click): both carry exit_code and format_message()
+        if not (isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))):
             raise  # a bug: its traceback is the useful report
         message = _usage_error(exc, args)
         return 2 if message is None else failed(message, 2)
@@ -314,19 +316,13 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
     return rc if isinstance(rc, int) else 0
 
 
-def _is_usage_error(exc: Exception) -> bool:
-    """A usage error of the parser (Typer's bundled Click or Click: both carry ``exit_code`` and
-    ``format_message()``)."""
-    return isinstance(getattr(exc, "exit_code", None), int) and callable(getattr(exc, "format_message", None))
-
-
 def _usage_error(exc: Any, argv: list[str]) -> str | None:
     """The error message of a usage error (a group without a command: its help on stdout, then
     the line ``candidefit: error: missing command ...``, and None)."""
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or " ".join(_command(argv)[1])
     message = exc.format_message().strip()
-    if _is_no_args_help(exc):
+    if any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__):  # Click's 'no arguments: the help'
         if message:  # plain Click formats the help into the message; Typer's rich help is printed already
             sys.stdout.write(message + "\n")
             sys.stdout.flush()
@@ -354,20 +350,9 @@ def _wants_json(argv: list[str]) -> bool:
     return "--json" in given and any("--json" in p.opts for p in _command(given)[0].params)
 
 
-def _is_no_args_help(exc: Exception) -> bool:
-    """Click's (and Typer's bundled Click's) 'no arguments: show the help' signal."""
-    return any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__)
-
-
 def _interrupted() -> int:
     stderr_line("candidefit: interrupted")
     return 130
-
-
-def _silence_stdout() -> None:
-    """Point stdout at the null device so that the interpreter's final flush cannot fail."""
-    with suppress(OSError, ValueError):
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -91,8 +91,6 @@ def cli_message(exc) -> str:
     """The one-line message of a candidefit error, its argument named by its flag
     (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`) and a library hint
     ``give NAME='VALUE'`` as ``give --FLAG VALUE``."""
-    import re
-
     flags = flag_names()
     flag = flags.get(getattr(exc, "param", None) or "")
     return re.sub(r"\bgive (\w+)='([^']*)'", lambda m: f"give {flags[m[1]]} {m[2]}" if m[1] in flags else m[0],
