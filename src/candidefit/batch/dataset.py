@@ -160,7 +160,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
     this plan lacks (their partitions stay part of the dataset)."""
     from candidefit._version import __version__
 
-    entries = [{"key": u.key, "source": u.source, "kind": u.kind, "items": u.n_items} for u in units]
+    entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
     keys = {e["key"] for e in entries}
     records = dict(inputs or {})
     if previous is not None:

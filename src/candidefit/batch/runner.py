@@ -22,6 +22,7 @@ from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partiti
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.paths import output_folder, shown_path
+from candidefit.util.workers import usable_cpus
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
 
@@ -138,7 +139,7 @@ class _Cluster:
                 import dask
                 from distributed import LocalCluster
 
-                n = self.n_workers or max(1, len(os.sched_getaffinity(0)))
+                n = self.n_workers or usable_cpus()
                 with _sigint_ignored(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
                     self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                                 dashboard_address="127.0.0.1:0",

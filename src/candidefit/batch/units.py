@@ -113,10 +113,6 @@ class WorkUnit:
         return 1
 
     @property
-    def kind(self) -> str:
-        return type(self).__name__
-
-    @property
     def planned_errors(self) -> tuple[str, ...]:
         """The errors found while planning that this unit's rows record (each one line naming the
         file; reported once, by the run's failure rows, not also as a warning)."""

@@ -192,18 +192,14 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
 
 
 def _parquet_bytes(rows: list[dict[str, Any]], schema) -> bytes:
-    """The rows as one Arrow table of ``schema``, written as a Parquet file's bytes."""
+    """The rows as one Arrow table of ``schema``, written as a Parquet file's bytes; a text cell
+    that is not UTF-8 (a name's surrogate escapes) with ``\\xff`` escapes (Arrow strings are UTF-8)."""
     import pyarrow as pa
 
-    text = {f.name for f in schema if pa.types.is_string(f.type)}  # Arrow strings are UTF-8: names as shown_path
-    cells = [{c: _cell(r.get(c), c in text) for c in schema.names} for r in rows]
+    text = {f.name for f in schema if pa.types.is_string(f.type)}
+    cells = [{c: shown_path(v) if c in text and isinstance(v := r.get(c), str) else r.get(c) for c in schema.names}
+             for r in rows]
     return parquet_bytes(cells, schema.names, schema)
-
-
-def _cell(value: Any, text: bool) -> Any:
-    """A row's value for its Arrow column: in a text column, a name that is not UTF-8 (surrogate
-    escapes) with ``\\xff`` escapes (:func:`candidefit.util.paths.shown_path`)."""
-    return shown_path(value) if text and isinstance(value, str) else value
 
 
 def partition_warnings(data: bytes) -> list[str]:

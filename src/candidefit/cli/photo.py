@@ -52,7 +52,7 @@ from candidefit.cli.person import check_same_person, hold_shared_shape, parse_id
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.util.paths import stored_path
 
-__all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES", "pose_of"]
+__all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
@@ -122,18 +122,12 @@ def _signal_name(exc: KeyboardInterrupt) -> str:
     return signal.Signals(getattr(exc, "signum", int(signal.SIGINT))).name
 
 
-def pose_of(result) -> dict:
-    """``yaw``, ``pitch``, ``roll`` (degrees) of a FitResult's head pose (None without one)."""
-    d = {} if result.pose is None else result.pose.to_dict()
-    return {k: d.get(k) for k in ("yaw", "pitch", "roll")}
-
-
 def _face_line(k: int, face) -> str:
     """The text summary of one face; without a head pose it says so instead of printing angles
     (the reason is the face's ``no_head_pose`` warning line)."""
     r = face.result
     if r.pose is not None:
-        p = pose_of(r)
+        p = r.pose.to_dict()
         pose = "yaw/pitch/roll " + "/".join(f"{round(p[k_], 1) + 0.0:.1f}" for k_ in ("yaw", "pitch", "roll")) + " deg"
     else:
         pose = "no head pose (see the no_head_pose warning)"
@@ -442,9 +436,8 @@ class _TrackJob(_Tally):
         from candidefit.photo.tracking import track_video
 
         with ProgressBar("tracking", "frames", decimals=2) as bar:
-            manifest = {"video": entry["video"], **self.used, **({"notes": entry["notes"]} if "notes" in entry else {})}
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
-                               track=replace(self.track, name=name, manifest=manifest),
+                               track=replace(self.track, name=name, manifest=dict(entry)),  # video, used, notes
                                progress=bar if self.progress else None, on_frame=self._on_frame(),
                                frames=None if self.source is None else open_source(self.source))
 

@@ -20,10 +20,6 @@ TARGETS = {"src_lines": 20_000, "largest_module_lines": 800, "longest_function_l
            "fit_result_public_members": 20, "readme_words": 2_000, "user_docs_words": 12_000}
 
 
-def _functions(tree: ast.AST):
-    return [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
-
-
 def _n_params(f: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
     a = f.args
     names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
@@ -39,7 +35,7 @@ def code_figures(src: Path = SRC) -> dict[str, object]:
         n = len(text.splitlines())
         lines += n
         modules.append((str(path), n))
-        for f in _functions(ast.parse(text)):
+        for f in (n for n in ast.walk(ast.parse(text)) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
             length = (f.end_lineno or f.lineno) - f.lineno + 1
             where = f"{path}:{f.lineno} {f.name}"
             long_ones.append((length, where))
