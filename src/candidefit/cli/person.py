@@ -14,14 +14,7 @@ __all__ = ["check_same_person", "shared_shape", "parse_identity"]
 
 
 def check_same_person(all_faces: bool, landmarks: Path | None) -> None:
-    """Refuse what ``--same-person`` cannot use: several faces per photo, given landmarks.
-
-    >>> check_same_person(False, None)
-    >>> check_same_person(True, None)
-    Traceback (most recent call last):
-    ...
-    candidefit.errors.InputError: --same-person fits one face per photo (the picked one), not --all-faces
-    """
+    """Refuse what ``--same-person`` cannot use: several faces per photo, given landmarks (tests/test_person.py)."""
     if all_faces:
         raise InputError("--same-person fits one face per photo (the picked one), not --all-faces")
     if landmarks is not None:
