@@ -8,6 +8,7 @@ import hashlib
 import os
 import re
 from collections.abc import Callable, Iterable, Sequence
+from itertools import groupby
 from pathlib import Path
 
 from candidefit.batch.units import (
@@ -147,25 +148,17 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
     """``units`` with each folder's photos chunked as ``previous_units`` (the manifest's) did, so that
     no photo is fitted twice on resuming."""
-    first = {}
-    for e in previous_units:
-        key = str(e.get("key", ""))
-        if e.get("kind") == PhotoChunk.__name__ and key.endswith("/part-00000.parquet"):
-            first[key] = int(e.get("items") or 0)
+    first = {e.get("key"): int(e.get("items") or 0) for e in previous_units if e.get("kind") == PhotoChunk.__name__}
     out: list[WorkUnit] = []
-    k = 0
-    while k < len(units):
-        u = units[k]
-        n_old = first.get(u.input_key(0), 0) if isinstance(u, PhotoChunk) and u.chunk == 0 else 0
+    for (photos, _), run in groupby(units, key=lambda u: (isinstance(u, PhotoChunk), u.input)):  # a folder's chunks
+        same = list(run)
+        n_old = first.get(same[0].input_key(0), 0) if photos else 0
         if n_old <= 0:
-            out.append(u)
-            k += 1
+            out += same
             continue
-        same = [w for w in units[k:] if isinstance(w, PhotoChunk) and w.input == u.input]
-        files = [f for w in same for f in w.files]
-        out += [PhotoChunk(u.input, u.source, c, files=tuple(files[j:j + n_old]))
+        files = [f for w in same if isinstance(w, PhotoChunk) for f in w.files]
+        out += [PhotoChunk(same[0].input, same[0].source, c, files=tuple(files[j:j + n_old]))
                 for c, j in enumerate(range(0, len(files), n_old))]
-        k += len(same)
     return out
 
 
