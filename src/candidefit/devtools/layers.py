@@ -27,8 +27,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (("errors", "_version", "util"), ("model",
                                        ("photo",), ("view",), ("evaluation",), ("batch",), ("cli",))
 
 _RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
-_TOP = len(LAYERS)  # the top-level package: above everything but cli (which it must not import)
-_CLI = _RANK["cli"]
+_TOP = _RANK["cli"] - 0.5  # the top-level package: above everything but cli (which it must not import)
 
 
 @dataclass(frozen=True)
@@ -106,30 +105,22 @@ def imports_of(source: str, importer: str, is_package: bool = False,
             yield node.lineno, node.args[0].value
 
 
-def _rank(module: str, file: Path, package_dir: Path) -> int:
-    """Rank of an importing module: its layer's; the top-level package sits above ``batch``
-    and below ``cli``; ``candidefit/__main__.py`` (``python -m candidefit``) belongs to ``cli``."""
+def _rank(module: str, file: Path, package_dir: Path) -> float:
+    """Rank of a module: its layer's; the top-level package sits above ``batch`` and below ``cli``;
+    ``candidefit/__main__.py`` (``python -m candidefit``) belongs to ``cli``."""
     layer = layer_of(module)
-    if layer is None:
-        return _TOP
     if layer == "__main__" and file.parent == package_dir:
-        return _CLI
-    return _RANK.get(layer, _TOP)
+        return _RANK["cli"]
+    return _RANK.get(layer or "", _TOP)
 
 
-def _allowed(importer: str, imported: str, importer_rank: int) -> bool:
-    """Whether ``importer`` (of rank ``importer_rank``) may import ``imported``."""
+def _allowed(importer: str, imported: str, importer_rank: float) -> bool:
+    """Whether ``importer`` (of rank ``importer_rank``) may import ``imported``: a layer at or below
+    its own; only the tools import the tools, which may import anything (cli_reference reads the app)."""
     src, dst = layer_of(importer), layer_of(imported)
-    if dst == "devtools":
+    if "devtools" in (src, dst):
         return src == "devtools"
-    if src == "devtools":  # the tools sit above everything (cli_reference reads the cli app)
-        return True
-    if dst is None:  # the top-level package: only the layer above it (cli) may use it
-        return importer_rank == _CLI or src is None
-    if dst == "cli":
-        return importer_rank == _CLI
-    dst_rank = _RANK.get(dst, _TOP)
-    return dst_rank <= importer_rank
+    return _RANK.get(dst or "", _TOP) <= importer_rank
 
 
 def check(package_dir: str | Path) -> list[Violation]:
