@@ -18,7 +18,7 @@ from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
-__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "failed_keys", "write_partition",
+__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "write_partition",
            "remove_dataset", "read", "remove_stale", "check_folder", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
@@ -180,18 +180,6 @@ def _partitions(out: Path) -> list[Path]:
 def done_keys(out: Path) -> set[str]:
     """The partitions on disk (relative keys ``input=SLUG/part-CCCCC.parquet``)."""
     return {p.relative_to(out).as_posix() for p in _partitions(out)}
-
-
-def failed_keys(out: Path, keys: Iterable[str]) -> set[str]:
-    """Of ``keys``, the partitions holding a row with an error."""
-    import pyarrow.parquet as pq
-
-    bad = set()
-    for key in keys:
-        errors = pq.read_table(Path(out) / key, columns=["error"]).column("error")
-        if errors.null_count < len(errors):
-            bad.add(key)
-    return bad
 
 
 def write_partition(out: Path, key: str, data: bytes) -> Path:

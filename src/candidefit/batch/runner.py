@@ -410,10 +410,8 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
         units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
     on_disk = dataset.done_keys(out)
-    todo = [u for u in units if u.key not in on_disk]
-    if retry_failed:
-        again = dataset.failed_keys(out, [u.key for u in units if u.key in on_disk])
-        todo = [u for u in units if u.key not in on_disk or u.key in again]
+    # retry_failed: also those on disk with an error row
+    todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary.units, summary.units_run = len(units), len(todo)
