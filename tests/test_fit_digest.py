@@ -1,6 +1,7 @@
 """Fits of the bench faces match a digest recorded on main (first before the Python path of a fit
 was made leaner, issue 11, commit fa2bbbe; re-recorded when the projective camera's steps moved to
-the landmarks' normalised frame, Camera.step_basis): every method, both contour modes, 5 faces.
+the landmarks' normalised frame, Camera.step_basis, and for A-WP, A6-WP and WP-S when the
+weak-perspective camera's did): every method, both contour modes, 5 faces.
 
 The digest holds, per fit, the iterations, ``converged``, ``e_flip``, the warning codes, ``mse``,
 the prior's value, the camera's parameters and the parameters ``[s; a]`` (13 significant digits).

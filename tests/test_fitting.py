@@ -702,3 +702,22 @@ def test_the_fit_does_not_depend_on_where_and_how_large_the_face_is_in_the_image
         np.testing.assert_allclose(r.parameters.s, ref.parameters.s, rtol=0, atol=1e-6)
         np.testing.assert_allclose(r.parameters.a, ref.parameters.a, rtol=0, atol=1e-6)
         assert r.diagnostics.mse_px2 == pytest.approx(k * k * ref.diagnostics.mse_px2, rel=1e-6)
+
+
+@pytest.mark.parametrize("kw", [{"camera": "weak"}, {"method": "WP-S"}, {"method": "A6-WP"}])
+def test_weak_perspective_fits_do_not_depend_on_the_size_of_the_face(model, face, kw):
+    """Landmarks scaled by up to 100 give the same weak-perspective fit to 1e-9: the camera's scale
+    and translation step in units of the landmarks' RMS radius (WeakPerspectiveCamera.step_basis).
+    Before, the damping floor (relative to the largest diagonal of JᵀJ) damped those two columns
+    ~k² more (image_0010.pts, WP-S: |Δparam| 3.5e-3 at k=30)."""
+    s, a, v, cam = face
+    scheme = get_scheme("ibug68", model)
+    f = _landmarks(scheme, cam, v, noise=1.0, seed=3)
+    fitter = Fitter(model, scheme, **kw)
+    ref = fitter.fit(f)
+    for k in (5.0, 30.0, 100.0):
+        r = fitter.fit(k * f - 300.0)
+        assert r.diagnostics.iterations == ref.diagnostics.iterations
+        np.testing.assert_allclose(r.parameters.s, ref.parameters.s, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(r.parameters.a, ref.parameters.a, rtol=0, atol=1e-9)
+        assert r.diagnostics.mse_px2 == pytest.approx(k * k * ref.diagnostics.mse_px2, rel=1e-9)

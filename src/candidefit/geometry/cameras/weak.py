@@ -98,6 +98,15 @@ class WeakPerspectiveCamera(_Rotated):
             raise self._step_error("the scale must stay positive and every parameter finite")
         return self._unchecked(rvec=rvec, scale=s, t=t)
 
+    def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray:
+        """``diag(1, 1, 1, r, r, r)``: steps of the scale and translation in units of the image points'
+        RMS radius ``r`` (their Jacobian columns then grow with the points' size as the rotation's do).
+
+        >>> WeakPerspectiveCamera([0.0, 0.0, 0.0], 1.0, [0.0, 0.0]).step_basis(np.zeros(2), 5.0).diagonal().tolist()
+        [1.0, 1.0, 1.0, 5.0, 5.0, 5.0]
+        """
+        return np.diag([1.0, 1.0, 1.0] + [radius or 1.0] * 3)
+
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2): ``x = s (R X)_{xy} + t``."""
         return self.scale * (_points(X) @ self.R[:2].T) + self.t
