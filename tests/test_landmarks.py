@@ -405,6 +405,9 @@ PTS_OK = "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n"
     ("a.csv", "index,x,y\n1,1,2\n2,3,4\n", 3, r"point index 0 missing: .* but this line has 2$"),  # 1-based
     ("a.csv", "x,y\n", 1, "no points"),
     ("a.csv", "1\n2\n", 1, "columns"),
+    ("a.csv", "611.284152;272.773913\n", 1, r"^.*a\.csv:1: landmark CSV rows must be comma-separated, found "
+                                          r"numbers separated by ';': '611\.284152;272\.773913'$"),
+    ("a.csv", "# tabs\n1\t2\n3\t4\n", 2, r"comma-separated, found numbers separated by '\\t'"),
     ("a.json", "[[1, 2],\n [3, 4],\n [5]]", 3, r"must be \[x, y\]"),
     ("a.json", "[[1, 2],\n [3, \"4\"]]", 2, "not a number"),
     ("a.json", "[[1, 2],\n [NaN, 4]]", 2, "not finite"),

@@ -97,6 +97,10 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     first_ln, first = rows[0]
     first = [c.strip() for c in first]
     if not any(_is_number(c) for c in first):  # a header line (a row with a number in it is data)
+        sep = _other_separator(first)
+        if sep:
+            raise InputError(f"landmark CSV rows must be comma-separated, found numbers separated by {sep!r}: "
+                             f"{_show(first[0])}", path, first_ln)
         xcol, ycol, icol = _header_columns([c.lower() for c in first], path, first_ln)
         ncols = len(first)
         rows = rows[1:]
@@ -122,6 +126,16 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         out = out[order]
         lns = [lns[k] for k in order]
     return out, lns
+
+
+def _other_separator(cells: list[str]) -> str | None:
+    """The separator other than a comma (``;``, ``|``, a tab or space) that splits a one-cell CSV
+    row into numbers, or None."""
+    for sep in ((";", "|", "\t", " ") if len(cells) == 1 else ()):
+        parts = [p for p in cells[0].split(sep) if p.strip()]
+        if len(parts) > 1 and all(_is_number(p) for p in parts):
+            return sep
+    return None
 
 
 #: The names a landmark CSV header may give its point index column.
