@@ -1,5 +1,5 @@
-"""Tests of candidefit.io.tables: long/short column names, the FACS action units of the unit
-names, and header checks (the OpenFace CSV: tests/test_openface.py)."""
+"""Tests of candidefit.io.tables: long/short column names and header checks (the OpenFace CSV:
+tests/test_openface.py)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,12 @@ import pytest
 from candidefit.errors import InputError
 from candidefit.io.tables import (
     BASE_COLUMNS,
-    action_unit_map,
-    action_units_of,
     check_columns,
     long_columns,
     read_track_table,
     short_column_names,
     short_columns,
-    shorten_row,
+    short_table,
 )
 
 
@@ -41,11 +39,10 @@ def test_short_names_of_candide3(model):
     assert all(s.replace("_", "").isalnum() for s in short)
 
 
-def test_shorten_row_keeps_values(model):
-    names = short_column_names(model)
+def test_short_table_keeps_values(model):
     row = {c: float(k) for k, c in enumerate(long_columns(model))}
-    short = shorten_row(row, names)
-    assert list(short) == short_columns(model)
+    (short,), columns = short_table(model, [row])
+    assert list(short) == columns == short_columns(model)
     assert short["AUV11"] == row["animation:AUV11 Jaw drop (AU26/27)"]
     assert short["pitch_deg"] == row["pitch_deg"] and short["SU13"] == row["shape:Chin width"]
 
@@ -56,29 +53,6 @@ def test_shared_short_ids_refused(model):
     other = dataclasses.replace(model, animation_unit_names=tuple(names))
     with pytest.raises(InputError, match="share the short ids AUV0"):
         short_column_names(other)
-
-
-@pytest.mark.parametrize(("name", "aus"), [
-    ("AUV11 Jaw drop (AU26/27)", (26, 27)),
-    ("AUV3 Brow lowerer (AU4)", (4,)),
-    ("AUV6 Eyes closed (AU42/43/44/45)", (42, 43, 44, 45)),
-    ("AUV9 Lip presser ( au23 / 24 )", (23, 24)),
-    ("FAP 3 open_jaw", ()),
-    ("X (AU1) and (AU1/2)", (1, 2)),
-])
-def test_action_units_of(name, aus):
-    assert action_units_of(name) == aus
-
-
-def test_action_unit_map_of_candide3(model):
-    m = action_unit_map(model)
-    assert list(m) == [2, 4, 5, 7, 9, 10, 13, 15, 20, 23, 24, 26, 27, 42, 43, 44, 45]
-    assert m[26] == m[27] == (1,)            # AUV11 Jaw drop (AU26/27)
-    assert m[4] == (3,) and m[10] == (0,)
-    assert m[42] == m[45] == (6,)            # AUV6 Eyes closed
-    names = list(model.animation_unit_names)
-    names[11] = "FAP 3 open_jaw (AU26)"
-    assert action_unit_map(dataclasses.replace(model, animation_unit_names=tuple(names)))[26] == (1, 11)
 
 
 def test_check_columns(model):

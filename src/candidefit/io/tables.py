@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,8 +15,8 @@ from candidefit.model.candide import CandideModel
 from candidefit.util.files import read_regular_file
 
 __all__ = ["BASE_COLUMNS", "long_columns", "short_column_names",
-           "short_columns", "shorten_row", "short_table", "TABLE_NAMINGS", "action_units_of", "action_unit_map",
-           "missing_columns", "check_columns", "current_header",
+           "short_columns", "short_table", "TABLE_NAMINGS",
+           "check_columns", "current_header",
            "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table"]
 
 #: Largest track table :func:`read_track_table` reads (bytes).
@@ -35,8 +34,6 @@ LEGACY_SHORT_BASE_COLUMNS = {"pose_Rx": "pitch_deg", "pose_Ry": "yaw_deg", "pose
 
 #: The namings of the track table's columns (``track --columns``).
 TABLE_NAMINGS = ("long", "short")
-
-_AU_GROUP = re.compile(r"\(\s*AU\s*(\d+(?:\s*/\s*\d+)*)\s*\)", re.IGNORECASE)
 
 
 def long_columns(model: CandideModel) -> list[str]:
@@ -65,45 +62,12 @@ def short_columns(model: CandideModel) -> list[str]:
     return list(short_column_names(model).values())
 
 
-def shorten_row(row: Mapping[str, Any], names: Mapping[str, str]) -> dict[str, Any]:
-    """A row keyed by long names as the same values keyed by the short ``names``
-    (:func:`short_column_names`), in their order."""
-    return {short: row.get(long) for long, short in names.items()}
-
-
 def short_table(model: CandideModel, rows: Sequence[Mapping[str, Any]]) -> tuple[list[dict], list[str]]:
     """The rows of a long table under the short names, and the short columns; the columns after the
     units (``<short id>_se``, ``warnings``), named alike in both namings, kept as they are."""
     names = dict(short_column_names(model))
     names.update({c: c for c in (rows[0] if rows else ()) if c not in names})
-    return [shorten_row(r, names) for r in rows], list(names.values())
-
-
-def action_units_of(name: str) -> tuple[int, ...]:
-    """FACS action units a unit's name cites, in the order written, without repeats.
-
-    >>> action_units_of("AUV11 Jaw drop (AU26/27)"), action_units_of("AUV3 Brow lowerer (AU4)")
-    ((26, 27), (4,))
-    >>> action_units_of("Head height")
-    ()
-    """
-    found: list[int] = []
-    for group in _AU_GROUP.findall(name):
-        for part in group.split("/"):
-            au = int(part)
-            if au not in found:
-                found.append(au)
-    return tuple(found)
-
-
-def action_unit_map(model: CandideModel) -> dict[int, tuple[int, ...]]:
-    """FACS action unit → indices of the animation units whose names cite it, sorted by AU (the
-    OpenFace CSV measures its AUs on the mesh instead: :mod:`candidefit.photo.openface`)."""
-    by_au: dict[int, list[int]] = {}
-    for k, name in enumerate(model.animation_unit_names):
-        for au in action_units_of(name):
-            by_au.setdefault(au, []).append(k)
-    return {au: tuple(by_au[au]) for au in sorted(by_au)}
+    return [{short: r.get(long) for long, short in names.items()} for r in rows], list(names.values())
 
 
 def current_header(header: Sequence[str]) -> list[str]:
@@ -112,21 +76,14 @@ def current_header(header: Sequence[str]) -> list[str]:
     return [LEGACY_SHORT_BASE_COLUMNS.get(c, c) for c in header]
 
 
-def missing_columns(columns: Sequence[str], model: CandideModel) -> tuple[str, list[str]]:
-    """The naming a header follows (``'long'`` or ``'short'``, fewer missing; long on a tie) and its
-    columns not in ``columns``, in table order."""
+def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path | None = None) -> str:
+    """The naming (``'long'`` or ``'short'``, the one with fewer columns missing; long on a tie) of a
+    table's header; InputError naming ``path`` and the missing columns (the first five and how many)
+    when it has neither."""
     have = set(columns)
     long_missing = [c for c in long_columns(model) if c not in have]
     short_missing = [c for c in short_columns(model) if c not in have]
-    if len(short_missing) < len(long_missing):
-        return "short", short_missing
-    return "long", long_missing
-
-
-def check_columns(columns: Sequence[str], model: CandideModel, path: str | Path | None = None) -> str:
-    """The naming (``'long'`` or ``'short'``) of a table's header; InputError naming ``path`` and the
-    missing columns (the first five and how many) when it has neither."""
-    naming, missing = missing_columns(columns, model)
+    naming, missing = ("short", short_missing) if len(short_missing) < len(long_missing) else ("long", long_missing)
     if missing:
         shown = ", ".join(missing[:5]) + (f" … ({len(missing)} in all)" if len(missing) > 5 else "")
         raise InputError(f"not a candidefit track table of this model ({naming} names): missing columns {shown}", path)
