@@ -11,7 +11,7 @@ from pathlib import Path
 
 from candidefit.util.atomic import cannot_write, write_file
 
-__all__ = ["csv_text", "have_pyarrow", "parquet_bytes", "write_parquet", "write_table_files", "write_table"]
+__all__ = ["csv_text", "have_pyarrow", "parquet_bytes", "write_table_files", "write_table"]
 
 
 def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
@@ -43,18 +43,13 @@ def parquet_bytes(rows: Sequence[dict], columns: Sequence[str], schema=None) -> 
     return sink.getvalue().to_pybytes()
 
 
-def write_parquet(rows: Sequence[dict], columns: Sequence[str], path: Path) -> None:
-    """Encode in memory and write with Python (pyarrow takes no non-UTF-8 file name)."""
-    path.write_bytes(parquet_bytes(rows, columns))
-
-
 def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Path,
                        parquet_path: Path | None, shown_as: Path) -> None:
     """Write the table straight into the given (temporary) files."""
     try:
         csv_path.write_text(csv_text(rows, columns), encoding="utf-8")
         if parquet_path is not None:
-            write_parquet(rows, columns, parquet_path)
+            parquet_path.write_bytes(parquet_bytes(rows, columns))  # pyarrow takes no non-UTF-8 file name
     except OSError as exc:
         raise cannot_write(shown_as, exc) from None
 
@@ -67,5 +62,5 @@ def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) 
     if not have_pyarrow():
         return written
     pq_path = path.with_suffix(".parquet")
-    written.append(write_file(pq_path, lambda tmp: write_parquet(rows, columns, tmp)))
+    written.append(write_file(pq_path, parquet_bytes(rows, columns)))
     return written

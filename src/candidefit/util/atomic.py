@@ -17,7 +17,7 @@ from candidefit.errors import InputError
 from candidefit.util.paths import shown_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["TMP_PREFIX", "atomic_write_text", "atomic_write_bytes", "write_file", "cannot_write", "atomic_path",
+__all__ = ["TMP_PREFIX", "write_file", "cannot_write", "atomic_path",
            "temp_path", "remove_stale_temp_files"]
 
 #: Start of the name of every temporary file candidefit makes beside its outputs.
@@ -77,19 +77,6 @@ def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
         raise
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-    return Path(path)
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically as UTF-8 (undecodable names escaped as
-    :func:`candidefit.util.paths.shown_path` prints them)."""
-    return atomic_write_bytes(path, shown_path(text).encode("utf-8"))
-
-
 def cannot_write(path: str | Path, exc: OSError) -> InputError:
     """The one error of a file that cannot be written: ``PATH: cannot write: REASON``.
 
@@ -100,16 +87,19 @@ def cannot_write(path: str | Path, exc: OSError) -> InputError:
 
 
 def write_file(path: str | Path, data: bytes | str | Callable[[Path], object]) -> Path:
-    """Write ``data`` (bytes, UTF-8 text, or a function that writes the file at the temporary path it
-    is given) to ``path`` atomically, making missing folders; returns ``path``; InputError
-    (:func:`cannot_write`) when the file system refuses."""
+    """Write ``data`` (bytes, UTF-8 text with undecodable names escaped as
+    :func:`candidefit.util.paths.shown_path` prints them, or a function that writes the file at the
+    temporary path it is given) to ``path`` atomically, making missing folders; returns ``path``;
+    InputError (:func:`cannot_write`) when the file system refuses."""
     path = Path(path)
+    if isinstance(data, str):
+        data = shown_path(data).encode("utf-8")
     try:
-        if callable(data):
-            with atomic_path(path) as tmp:
+        with atomic_path(path) as tmp:
+            if callable(data):
                 data(tmp)
-        else:
-            atomic_write_text(path, data) if isinstance(data, str) else atomic_write_bytes(path, data)
+            else:
+                tmp.write_bytes(data)
     except OSError as exc:
         raise cannot_write(path, exc) from None
     return path
