@@ -44,24 +44,15 @@ def _sha256(path: Path) -> tuple[int, str]:
 
 
 def listed_files(manifest: str | Path) -> list[str]:
-    """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``, or an
-    older manifest's ``outputs`` paths); nothing for a missing or unreadable manifest."""
+    """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``);
+    nothing for a missing or unreadable manifest."""
     try:
-        d = json.loads(Path(manifest).read_text(encoding="utf-8"))
-        out = d.get("outputs") or {}
-    except (OSError, ValueError, AttributeError):
+        files = json.loads(Path(manifest).read_text(encoding="utf-8"))["outputs"]["files"]
+    except (OSError, ValueError, KeyError, TypeError):
         return []
-    if not isinstance(out, dict):
+    if not isinstance(files, list):
         return []
-    if isinstance(out.get("files"), list):
-        return [f["name"] for f in out["files"] if isinstance(f, dict) and isinstance(f.get("name"), str)]
-    names = []
-    for key in ("overlay", "video", "meshes", "table"):
-        v = out.get(key)
-        for p in v if isinstance(v, list) else [v]:
-            if isinstance(p, str):
-                names.append(os.path.basename(p))
-    return names
+    return [f["name"] for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)]
 
 
 class FileSet:
