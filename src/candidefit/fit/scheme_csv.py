@@ -140,7 +140,7 @@ def read_scheme_csv(path, model=None) -> LandmarkScheme:
         Naming the file and line, for any bad cell, row or header.
     """
     path = Path(path)
-    text, _ = _read_text(path, "scheme")
+    text = _read_text(path, "scheme")
     if model is None:
         from candidefit.model.lookup import load_model
 

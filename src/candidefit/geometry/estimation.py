@@ -125,18 +125,13 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
-def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
-                            ) -> tuple[np.ndarray, float, np.ndarray]:
+def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """``(R, scale, t)`` of the closed-form weak-perspective camera of
-    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted)."""
-    if w is None:
-        Xm, xm = X.mean(axis=0), x.mean(axis=0)
-        At, *_ = np.linalg.lstsq(X - Xm, x - xm, rcond=None)
-    else:
-        Xm = np.average(X, axis=0, weights=w)
-        xm = np.average(x, axis=0, weights=w)
-        sw = np.sqrt(w)[:, None]
-        At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
+    :func:`estimate_weak_perspective` for checked points with weights ``w``."""
+    Xm = np.average(X, axis=0, weights=w)
+    xm = np.average(x, axis=0, weights=w)
+    sw = np.sqrt(w)[:, None]
+    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
     R, sv = _rotations_of_rows(At.T)
     s = float(sv.mean())
     return R, s, xm - s * R[:2] @ Xm

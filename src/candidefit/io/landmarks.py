@@ -300,7 +300,7 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     ext = path.suffix.lower()
     if ext not in _READERS:
         raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
-    text, _ = _read_text(path, "landmark")
+    text = _read_text(path, "landmark")
     if ext == ".pts":
         pts = _read_pts(text, path)
         if n_points is not None and pts.shape[0] != n_points:

@@ -20,7 +20,7 @@ _LINE_END = re.compile(r"\r\n|\r|\n")
 _CONTROL = re.compile(r"[\x00-\x08\x0e-\x1f]")
 
 
-def _read_text(path: Path, what: str) -> tuple[str, bytes]:
+def _read_text(path: Path, what: str) -> str:
     """File text (UTF-8, BOM stripped); InputError for a missing, unreadable, special (FIFO,
     device, directory), oversized (:data:`~candidefit.util.files.LANDMARK_MAX_BYTES`), empty or
     binary file."""
@@ -38,7 +38,7 @@ def _read_text(path: Path, what: str) -> tuple[str, bytes]:
     if bad:
         line = len(_LINE_END.findall(text, 0, bad.start())) + 1
         raise InputError(f"binary file (control characters), not a {what} text file", path, line)
-    return text, data
+    return text
 
 
 def _show(text: str, limit: int = 40) -> str:
