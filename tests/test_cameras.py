@@ -29,6 +29,7 @@ from candidefit.geometry.estimation import (
     estimate_projective_dlt,
     estimate_weak_perspective,
 )
+from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 from candidefit.geometry.rotations import (
     R_FRONTAL,
     axis_angle_from_euler,
@@ -469,8 +470,6 @@ def test_weak_perspective_recovered_exactly():
     X = head_points(15)
     est = estimate_weak_perspective(X, cam.project(X))
     np.testing.assert_allclose(est.params, cam.params, atol=1e-9)
-    est2 = estimate_weak_perspective(X, cam.project(X), refine=True)
-    np.testing.assert_allclose(est2.params, cam.params, atol=1e-9)
 
 
 def test_weak_perspective_errors():
@@ -853,47 +852,46 @@ def _noisy(cam, n=40, seed=11, noise=2.0):
     return X, cam.project(X) + rng.normal(scale=noise, size=(n, 2)), rng
 
 
+#: To convergence: until a step lowers the cost by at most 1e-15 (relative), or 10 tenfold dampings
+#: of a step find no decrease (rounding level).
+_CONVERGED = StoppingRule(max_steps=200, max_tries=10, rtol=1e-15)
+
+
+def _lu_solve(H, g, mu):
+    """The damped Gauss–Newton step ``δ = −(H + μ·diag H + 1e-12 I)⁻¹ g``."""
+    return -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g)
+
+
 @pytest.mark.parametrize("cam", cameras()[:4], ids=CAMERA_IDS[:4])
-@pytest.mark.parametrize("weighted", [False, True], ids=["unweighted", "weighted"])
-def test_refine_camera_converged_matches_scipy_least_squares(cam, weighted):
+def test_refine_camera_converged_matches_scipy_least_squares(cam):
     """To convergence, the one damped Gauss-Newton loop finds scipy's optimum (noisy points,
     a start off by ~5% in every parameter)."""
     import scipy.optimize
 
-    from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
-
     X, x, rng = _noisy(cam)
-    w = rng.uniform(0.2, 1.0, size=len(X)) if weighted else np.ones(len(X))
     start = cam.stepped(rng.normal(scale=0.05, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
-    sw = np.sqrt(w)[:, None]
     lo, hi = cam.bounds()
-    res = scipy.optimize.least_squares(lambda p: ((cam.with_params(p).project(X) - x) * sw).ravel(),
+    res = scipy.optimize.least_squares(lambda p: (cam.with_params(p).project(X) - x).ravel(),
                                        start.params, bounds=(np.where(lo == 0, 1e-6, lo), hi), method="trf",
                                        x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2000)
-    ours = refine_camera(start, X, x, CONVERGED, weights=w if weighted else None)
+    ours = refine_camera(start, X, x, _CONVERGED, _lu_solve)
     assert type(ours) is type(cam)
-    cost = float(np.sum(w[:, None] * (ours.project(X) - x) ** 2))
+    cost = float(np.sum((ours.project(X) - x) ** 2))
     assert cost == pytest.approx(2 * res.cost, rel=1e-11)
     np.testing.assert_allclose(ours.params, res.x, rtol=1e-7, atol=1e-9)
-    # estimate_weak_perspective(refine=True) is this loop from the closed form
-    if cam.kind == "weak":
-        est = estimate_weak_perspective(X, x, weights=w, refine=True)
-        np.testing.assert_allclose(est.params, res.x, rtol=1e-7, atol=1e-9)
 
 
 class _CountingSolve:
-    """lu_solve, counting its calls and the distinct linearisations (``H``) it saw."""
+    """:func:`_lu_solve`, counting its calls and the distinct linearisations (``H``) it saw."""
 
     def __init__(self):
         self.calls, self.linearisations, self._last = 0, 0, None
 
     def __call__(self, H, g, mu):
-        from candidefit.geometry.gauss_newton import lu_solve
-
         self.calls += 1
         if self._last is None or not np.array_equal(H, self._last):
             self.linearisations, self._last = self.linearisations + 1, H.copy()
-        return lu_solve(H, g, mu)
+        return _lu_solve(H, g, mu)
 
 
 class _Invalid(WeakPerspectiveCamera):
@@ -904,13 +902,11 @@ class _Invalid(WeakPerspectiveCamera):
 
 
 def test_invalid_step_is_rejected():
-    from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
-
     cam = _Invalid(pose_rvec(10, 0, 0), 100.0, [0.0, 0.0])
     X, x, _ = _noisy(cam)
     count = _CountingSolve()
     rule = StoppingRule(max_steps=3, max_tries=8)
-    assert refine_camera(cam, X, x, rule, solve=count) is cam
+    assert refine_camera(cam, X, x, rule, count) is cam
     assert (count.calls, count.linearisations) == (8, 1)  # 8 rejected tries, then no decrease: stop
 
 
@@ -918,18 +914,17 @@ def test_relative_decrease_rule_of_best_weak_perspective():
     """A/A6's camera (rtol 1e-6, the compiled Cholesky): within 1e-6 of the converged optimum's
     cost, in fewer linearisations; with rtol 0 and enough steps, the optimum itself."""
     from candidefit.fit.procedures import WEAK_REFINE, best_weak_perspective
-    from candidefit.geometry.gauss_newton import CONVERGED, StoppingRule, refine_camera
 
     cam = cameras()[0]
     X, x, rng = _noisy(cam, noise=4.0)
     start = cam.stepped(rng.normal(scale=0.1, size=cam.n_params) * np.maximum(np.abs(cam.params), 1.0))
-    best = refine_camera(start, X, x, CONVERGED)
+    best = refine_camera(start, X, x, _CONVERGED, _lu_solve)
     c_best = reprojection_rmse(best, X, x)
     fast = best_weak_perspective(X, x, start)
     assert c_best <= reprojection_rmse(fast, X, x) <= c_best * (1 + 1e-6)
     n_fast, n_conv = _CountingSolve(), _CountingSolve()
-    refine_camera(start, X, x, WEAK_REFINE, solve=n_fast)
-    refine_camera(start, X, x, CONVERGED, solve=n_conv)
+    refine_camera(start, X, x, WEAK_REFINE, n_fast)
+    refine_camera(start, X, x, _CONVERGED, n_conv)
     assert n_fast.linearisations < n_conv.linearisations
     one = _CountingSolve()
     refine_camera(start, X, x, StoppingRule(max_steps=1, max_tries=8), solve=one)

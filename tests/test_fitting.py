@@ -46,6 +46,15 @@ def _landmarks(scheme, cam, v, noise=0.0, seed=0):
     return f
 
 
+def _converged_weak_perspective(X, x):
+    """The weak-perspective camera of least reprojection error for fixed points X, by damped
+    Gauss–Newton from the closed form until a step lowers the error by at most 1e-15 (relative)."""
+    from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
+
+    return refine_camera(cams.estimate_weak_perspective(X, x), X, x, StoppingRule(200, 10, 1e-15),
+                         lambda H, g, mu: -np.linalg.solve(H + np.diag(mu * np.diag(H) + 1e-12), g))
+
+
 def _vertex_rms(model, result, v):
     d = (result.mesh.v_hat - v)[model.used_vertices]
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
@@ -603,7 +612,7 @@ def test_methods_choose_their_procedure_and_camera(model, face):
     r = fit_landmarks(f, scheme, model, method="A6")
     assert isinstance(r.camera, cams.WeakPerspectiveCamera) and r.method == "A6"
     # the reported camera is the best weak-perspective camera of the fitted model points
-    best = cams.estimate_weak_perspective(r.mesh.model_points, r.mesh.landmarks, refine=True)
+    best = _converged_weak_perspective(r.mesh.model_points, r.mesh.landmarks)
     assert np.allclose(best.project(r.mesh.model_points), r.mesh.projected_landmarks, atol=1e-9)
     with pytest.raises(InputError, match="camera does not apply") as exc:
         fit_landmarks(f, scheme, model, method="A", camera="projective")
@@ -626,7 +635,7 @@ def test_a_negative_scale_of_the_linear_solve_is_a_warning_not_an_input_error(mo
     assert r.finite and r.camera.scale > 0 and abs(r.pose.roll) > 170.0
     assert r.diagnostics.reprojection_rmse_px < checks.MAX_RMSE_RATIO * checks.rms_radius(f[scheme.point_indices])
     # the camera is as good as the best weak-perspective one of the fitted model points
-    best = cams.estimate_weak_perspective(r.mesh.model_points, r.mesh.landmarks, refine=True)
+    best = _converged_weak_perspective(r.mesh.model_points, r.mesh.landmarks)
     sse = float(np.sum((best.project(r.mesh.model_points) - r.mesh.landmarks) ** 2))
     assert r.diagnostics.mse_px2 * len(r.mesh.landmarks) <= sse * (1.0 + 1e-6)
 

@@ -15,7 +15,6 @@ import scipy.optimize
 from candidefit.errors import FitError, InputError
 from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
 from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
-from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
@@ -137,12 +136,10 @@ def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tupl
     return R, s, xm - s * R[:2] @ Xm
 
 
-def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
-                              refine: bool = False) -> WeakPerspectiveCamera:
+def estimate_weak_perspective(X: Any, x: Any, weights: Any = None) -> WeakPerspectiveCamera:
     """Closed-form weak-perspective camera: the (weighted) affine least squares ``x ≈ A X + b``
     (H&Z Algorithm 7.2), ``A`` replaced by the nearest scaled rotation ``s R[:2]`` (``R[:2] = U Vᵀ``,
-    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``; ``refine`` polishes it by damped Gauss–Newton to
-    convergence (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
+    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``.
 
     Raises
     ------
@@ -159,10 +156,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
     R, s, t = weak_perspective_affine(X, x, w)
-    cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
-    if refine:
-        cam = refine_camera(cam, X, x, CONVERGED, weights=w).normalized()
-    return cam
+    return WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
 
 
 def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):

@@ -1,6 +1,6 @@
 """One damped Gauss–Newton (Levenberg–Marquardt) step, :func:`damped_step` (the fit's solver takes
-it), and the camera refinement for fixed model points that repeats it, :func:`refine_camera`, its
-stopping rule (:class:`StoppingRule`) and linear solve as parameters.
+it), and the camera refinement for fixed model points that repeats it, :func:`refine_camera`, with
+its stopping rule (:class:`StoppingRule`) and linear solve as parameters.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 
-__all__ = ["StoppingRule", "CONVERGED", "damped_step", "lu_solve", "refine_camera"]
+__all__ = ["StoppingRule", "damped_step", "refine_camera"]
 
 _T = TypeVar("_T")
 _C = TypeVar("_C")
@@ -32,21 +32,6 @@ class StoppingRule:
     mu_min: float = 1e-9
 
 
-#: To convergence: until a step lowers the cost by at most 1e-15 (relative), or 10 tenfold
-#: dampings of a step find no decrease (rounding level).
-CONVERGED = StoppingRule(max_steps=200, max_tries=10, rtol=1e-15)
-
-
-def lu_solve(H: np.ndarray, g: np.ndarray, mu: float, floor: float = 1e-12) -> np.ndarray:
-    """The damped Gauss–Newton step ``δ = −(H + μ·diag H + ε I)⁻¹ g`` (LU, ``ε = floor``;
-    ``H = JᵀJ``, ``g = Jᵀr``).
-
-    >>> lu_solve(np.eye(2), np.array([2.0, -4.0]), 1.0, 0.0).tolist()
-    [-1.0, 2.0]
-    """
-    return -np.linalg.solve(H + np.diag(mu * np.diag(H) + floor), g)
-
-
 def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarray], _T | None], mu: float,
                 max_tries: int = 8, mu_min: float = 1e-9) -> tuple[_T | None, float]:
     """One Levenberg–Marquardt step: ``δ = solve(μ)`` (the damped normal equations of the current
@@ -62,29 +47,20 @@ def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarra
     return None, mu
 
 
-def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: Any = None,
-                  solve: Callable[[np.ndarray, np.ndarray, float], np.ndarray] = lu_solve) -> _C:
-    """The camera minimising ``Σ w_i ‖P(X_i) − x_i‖²`` over its parameters for fixed points X (N, 3)
+def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule,
+                  solve: Callable[[np.ndarray, np.ndarray, float], np.ndarray]) -> _C:
+    """The camera minimising ``Σ ‖P(X_i) − x_i‖²`` over its parameters for fixed points X (N, 3)
     seen at x (N, 2) (the landmark term of Eq. 10), by damped Gauss–Newton steps
     (:func:`damped_step`, ``solve(H, g, μ) -> δ``) from ``camera`` under ``rule``; each step is
     taken only if it strictly lowers ``|r|²`` (a step leaving the valid parameters is rejected).
     Returns a camera of the same class, ``camera`` itself when no step lowered the error."""
     x = np.asarray(x, dtype=float)
-    sw = None if weights is None else np.sqrt(np.asarray(weights, dtype=float))[:, None]
     cam: Any = camera
     mu = rule.mu0
-
-    def residuals(c) -> np.ndarray:
-        d = c.project(X) - x
-        return d if sw is None else d * sw
-
-    d = residuals(cam)
+    d = cam.project(X) - x
     for _ in range(rule.max_steps):
         r = d.ravel()
-        J = cam.jacobian_params(X)
-        if sw is not None:
-            J = J * sw[..., None]
-        J = J.reshape(r.size, -1)
+        J = cam.jacobian_params(X).reshape(r.size, -1)
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
 
@@ -93,7 +69,7 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule, *, weights: An
                 new = cam.stepped(delta)
             except InputError:
                 return None
-            d_new = residuals(new)
+            d_new = new.project(X) - x
             c = float(np.einsum("ij,ij->", d_new, d_new))
             return (new, c, d_new) if c < cost else None
 
