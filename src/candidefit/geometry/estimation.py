@@ -15,8 +15,9 @@ import scipy.optimize
 from candidefit.errors import FitError, InputError
 from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
 from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
+from candidefit.geometry.cameras.pinhole import projection_jacobian
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
-from candidefit.geometry.rotations import axis_angle_from_matrix
+from candidefit.geometry.rotations import axis_angle_from_matrix, skew
 
 __all__ = [
     "estimate_projective_dlt",
@@ -227,24 +228,10 @@ class _PinholePose:
             self.ok, self.cost = False, math.inf
 
     def jacobian(self, sw: np.ndarray, estimate_focal: bool) -> np.ndarray:
-        """``d r / d [δ, t(, f)]``, shape (2N, 6 or 7)."""
-        Y, Xc, q, f = self.Y, self.Xc, self.q, self.f
-        g = (f / Xc[:, 2])[:, None, None] * sw[:, :, None]  # (N, 1, 1)
-        D = np.zeros((len(Y), 2, 3))  # d x / d Xc
-        D[:, 0, 0] = 1.0
-        D[:, 1, 1] = 1.0
-        D[:, :, 2] = -q
-        D *= g
-        n = 7 if estimate_focal else 6
-        J = np.empty((len(Y), 2, n))
-        # d Xc / d δ = -[Y]_x: columns (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
-        J[:, :, 0] = D[:, :, 2] * Y[:, None, 1] - D[:, :, 1] * Y[:, None, 2]
-        J[:, :, 1] = D[:, :, 0] * Y[:, None, 2] - D[:, :, 2] * Y[:, None, 0]
-        J[:, :, 2] = D[:, :, 1] * Y[:, None, 0] - D[:, :, 0] * Y[:, None, 1]
-        J[:, :, 3:6] = D
-        if estimate_focal:
-            J[:, :, 6] = q * sw
-        return J.reshape(-1, n)
+        """``d r / d [δ, t(, f)]``, shape (2N, 6 or 7): ``d Xc / d δ = −[Y]_x``."""
+        D = projection_jacobian(self.f, self.Xc) * sw[:, :, None]  # d x / d Xc (N, 2, 3)
+        cols = [D @ -skew(self.Y), D] + ([(self.q * sw)[:, :, None]] if estimate_focal else [])
+        return np.concatenate(cols, axis=2).reshape(2 * len(self.Y), -1)
 
 
 def _focal_in_range(focal_range: tuple[float, float] | None, f: float) -> float:

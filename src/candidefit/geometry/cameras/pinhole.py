@@ -24,6 +24,18 @@ from candidefit.geometry.cameras.base import (
 )
 
 
+def projection_jacobian(focal_length: float, Xc: np.ndarray) -> np.ndarray:
+    """``d x / d X_cam`` (..., N, 2, 3) of ``x = f·X_cam[:2] / X_cam[2] + c`` at camera points ``Xc``."""
+    z = Xc[..., 2]
+    g = focal_length / z
+    D = np.zeros(Xc.shape[:-1] + (2, 3))
+    D[..., 0, 0] = g
+    D[..., 1, 1] = g
+    D[..., 0, 2] = -g * Xc[..., 0] / z
+    D[..., 1, 2] = -g * Xc[..., 1] / z
+    return D
+
+
 @dataclass(frozen=True, eq=False)
 class PinholeCamera(_Rotated):
     """Pinhole camera ``x = f (R X + t)_{xy} / (R X + t)_z + c``; parameters ``[rvec (3), t (3)]``,
@@ -161,22 +173,11 @@ class PinholeCamera(_Rotated):
         Xc = _points(X) @ self.R.T + self.t
         return self.focal_length * Xc[..., :2] / Xc[..., 2:3] + self.principal_point
 
-    def _dproj(self, Xc: np.ndarray) -> np.ndarray:
-        """``d x / d X_cam`` (..., N, 2, 3)."""
-        z = Xc[..., 2]
-        g = self.focal_length / z
-        D = np.zeros(Xc.shape[:-1] + (2, 3))
-        D[..., 0, 0] = g
-        D[..., 1, 1] = g
-        D[..., 0, 2] = -g * Xc[..., 0] / z
-        D[..., 1, 2] = -g * Xc[..., 1] / z
-        return D
-
     def jacobian_params(self, X: Any) -> np.ndarray:
         """``d x / d params``, shape (..., N, 2, 6 or 7)."""
         X = _points(X)
         Xc = X @ self.R.T + self.t
-        D = self._dproj(Xc)
+        D = projection_jacobian(self.focal_length, Xc)
         J = np.zeros(X.shape[:-1] + (2, self.n_params))
         J[..., :3] = D @ _rotation_jacobian_points(self._R_jac, X)
         J[..., 3:6] = D
@@ -186,7 +187,7 @@ class PinholeCamera(_Rotated):
 
     def jacobian_points(self, X: Any) -> np.ndarray:
         """``d x / d X``, shape (..., N, 2, 3)."""
-        return self._dproj(_points(X) @ self.R.T + self.t) @ self.R
+        return projection_jacobian(self.focal_length, _points(X) @ self.R.T + self.t) @ self.R
 
     def to_dict(self) -> dict:
         """JSON-able: matrix, rotation, rvec (rad), yaw/pitch/roll (deg), translation, camera
