@@ -21,7 +21,6 @@ from candidefit.geometry.cameras import (
     camera_class,
     camera_from_dict,
     decompose_projective,
-    projective_to_pinhole,
     reprojection_rmse,
 )
 from candidefit.geometry.estimation import (
@@ -34,7 +33,6 @@ from candidefit.geometry.rotations import (
     R_FRONTAL,
     axis_angle_from_euler,
     axis_angle_from_matrix,
-    euler_from_axis_angle,
     euler_from_rotation,
     normalized_rotvec,
     rotation_angle,
@@ -155,7 +153,7 @@ def test_euler_round_trip(yaw, pitch, roll):
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
     assert np.linalg.det(R) == pytest.approx(1.0)
     np.testing.assert_allclose(euler_from_rotation(R), (yaw, pitch, roll), atol=1e-7)
-    np.testing.assert_allclose(euler_from_axis_angle(axis_angle_from_euler(yaw, pitch, roll)),
+    np.testing.assert_allclose(euler_from_rotation(rotation_matrix(axis_angle_from_euler(yaw, pitch, roll))),
                                (yaw, pitch, roll), atol=1e-7)
 
 
@@ -451,15 +449,12 @@ def test_decomposition_rejects_affine_camera():
         decompose_projective(np.ones((3, 3)))
 
 
-def test_projective_to_pinhole():
+def test_decompose_projective_of_a_scaled_negated_pinhole():
     cam = PinholeCamera(pose_rvec(-40, 10, 3), [0.2, 0.1, 7.0], 850.0, [300.0, 200.0])
-    pin = projective_to_pinhole(-2.0 * cam.matrix)
-    np.testing.assert_allclose(pin.params, cam.params, atol=1e-10)
-    assert pin.focal_length == pytest.approx(850.0)
-    np.testing.assert_allclose(pin.principal_point, [300, 200], atol=1e-9)
-    # skew/aspect are discarded: focal length is the mean of fx and fy
-    K, R, t, P = synthetic_camera()
-    assert projective_to_pinhole(P).focal_length == pytest.approx((1100 + 1050) / 2)
+    K, R, t = decompose_projective(-2.0 * cam.matrix)
+    np.testing.assert_allclose(R, cam.R, atol=1e-10)
+    np.testing.assert_allclose(t, cam.t, atol=1e-10)
+    np.testing.assert_allclose(K, cam.K, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------- estimators

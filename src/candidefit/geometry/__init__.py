@@ -18,7 +18,6 @@ from candidefit.geometry.cameras import (
                                          camera_class,
                                          camera_from_dict,
                                          decompose_projective,
-                                         projective_to_pinhole,
                                          reprojection_rmse,
 )
 from candidefit.geometry.estimation import (
@@ -30,7 +29,6 @@ from candidefit.geometry.rotations import (
                                          R_FRONTAL,
                                          axis_angle_from_euler,
                                          axis_angle_from_matrix,
-                                         euler_from_axis_angle,
                                          euler_from_rotation,
                                          rotation_from_euler,
                                          rotation_matrix,
@@ -40,10 +38,10 @@ from candidefit.geometry.rotations import (
 
 __all__ = [
     "R_FRONTAL", "skew", "rotation_matrix", "rotation_matrix_jacobian", "axis_angle_from_matrix", "euler_from_rotation",
-    "rotation_from_euler", "euler_from_axis_angle", "axis_angle_from_euler",
+    "rotation_from_euler", "axis_angle_from_euler",
     "Camera", "WeakPerspectiveCamera", "PinholeCamera", "ProjectiveCamera", "CAMERAS", "camera_class",
     "camera_from_dict",
-    "decompose_projective", "projective_to_pinhole", "reprojection_rmse",
+    "decompose_projective", "reprojection_rmse",
     "estimate_projective_dlt", "estimate_weak_perspective", "estimate_pinhole",
     "similarity_align",
 ]

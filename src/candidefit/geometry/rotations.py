@@ -21,7 +21,6 @@ __all__ = [
     "rotation_angle",
     "euler_from_rotation",
     "rotation_from_euler",
-    "euler_from_axis_angle",
     "axis_angle_from_euler",
 ]
 
@@ -181,11 +180,6 @@ def euler_from_rotation(R: Any) -> tuple:
     if ang.ndim == 1:
         return float(ang[0]), float(ang[1]), float(ang[2])
     return ang[..., 0], ang[..., 1], ang[..., 2]
-
-
-def euler_from_axis_angle(rvec: Any) -> tuple:
-    """Head pose ``(yaw, pitch, roll)`` in degrees of a camera rotation given as axis-angle."""
-    return euler_from_rotation(rotation_matrix(rvec))
 
 
 def axis_angle_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:

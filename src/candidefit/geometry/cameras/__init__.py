@@ -36,12 +36,11 @@ from candidefit.geometry.cameras.projective import (
     ProjectiveCamera,
     decompose_projective,
     has_full_rank,
-    projective_to_pinhole,
 )
 from candidefit.geometry.cameras.weak import WeakPerspectiveCamera
 
 __all__ = ["Camera", "WeakPerspectiveCamera", "PinholeCamera", "ProjectiveCamera", "CAMERAS", "camera_class",
-           "camera_from_dict", "decompose_projective", "projective_to_pinhole", "has_full_rank", "reprojection_rmse"]
+           "camera_from_dict", "decompose_projective", "has_full_rank", "reprojection_rmse"]
 
 #: The camera classes by their :attr:`Camera.kind`.
 CAMERAS: dict[str, type[Camera]] = {cls.kind: cls for cls in (WeakPerspectiveCamera, PinholeCamera, ProjectiveCamera)}

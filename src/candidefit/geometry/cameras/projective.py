@@ -1,4 +1,4 @@
-"""The general projective camera, its RQ decomposition and its nearest pinhole camera."""
+"""The general projective camera and its RQ decomposition."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from candidefit.geometry.cameras.base import (
     _pose_entries,
     _readonly,
 )
-from candidefit.geometry.cameras.pinhole import PinholeCamera
 from candidefit.geometry.kernels import linearize_points, project_points
 from candidefit.geometry.rotations import axis_angle_from_matrix
 
@@ -203,11 +202,3 @@ def decompose_projective(P: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lam = K[2, 2]
     K = K / lam
     return K, R, np.linalg.solve(K, P[:, 3] / lam)
-
-
-def projective_to_pinhole(P: Any, estimate_focal: bool = False) -> PinholeCamera:
-    """Nearest :class:`PinholeCamera` of a finite projective camera: ``R``, ``t`` and the
-    principal point of :func:`decompose_projective`, the focal length ``(fx + fy) / 2`` (skew and
-    aspect ratio are dropped)."""
-    K, R, t = decompose_projective(P)
-    return PinholeCamera(axis_angle_from_matrix(R), t, (K[0, 0] + K[1, 1]) / 2, K[:2, 2], estimate_focal)
