@@ -1,11 +1,6 @@
-"""The pose of rigid 3D points seen by a scaled orthographic camera ``x ≈ s·R[:2]·X + t``, with
-standard errors and a measure of how rigidly they fit.
-
-:func:`head_pose`: the affine least-squares camera rounded to the nearest scaled rotation (H&Z
-Alg. 7.2; closed form, no iteration: docs/estimator.md, "Head pose"), lifted to a calibrated
-pinhole camera at depth ``f / s``; standard errors from the normal equations, an uncertain depth
-scale and a floor (:func:`head_pose`'s parameters); the affine camera's anisotropy ``σ₁/σ₂``.
-"""
+"""The pose of rigid 3D points seen by a scaled orthographic camera ``x ≈ s·R[:2]·X + t``
+(:func:`head_pose`; closed form, no iteration: docs/estimator.md, "Head pose"), with standard
+errors and the anisotropy ``σ₁/σ₂`` of the affine camera it rounds."""
 
 from __future__ import annotations
 
@@ -116,12 +111,12 @@ def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
               frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0,
               depth_sd: float = 0.0) -> HeadPose:
-    """The scaled-orthographic pose of rigid points ``X`` (N, 3) seen at ``x`` (N, 2).
+    """The scaled-orthographic pose of rigid points ``X`` (N, 3) seen at ``x`` (N, 2): the affine
+    least-squares camera rounded to the nearest scaled rotation (H&Z Alg. 7.2), lifted to a
+    calibrated pinhole camera at depth ``f / s``.
 
     Parameters
     ----------
-    X, x : ndarray
-        Finite points.
     focal_length : float
         Pixels, to lift the pose to a pinhole camera at depth ``focal_length / s``.
     principal_point : (float, float)
@@ -132,10 +127,6 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
         ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
         translation; ``σ²`` the residual variance), ``∂θ/∂k`` the angles' change per relative
         change ``k`` of the points' depth (which one view cannot determine).
-
-    Returns
-    -------
-    HeadPose
 
     Raises
     ------

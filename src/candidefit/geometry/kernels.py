@@ -97,9 +97,7 @@ def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.p
 @njit(cache=True, nogil=True, error_model="numpy")
 def _normaliser(Y, w):  # pragma: no cover - compiled
     """Isotropic similarity (H&Z §4.4.4) moving the weighted centroid of Y (N, 2 or 3) to 0 and
-    the mean distance to sqrt(dim). The sums are taken in NumPy's order (``w @ Y`` a BLAS
-    product, ``einsum`` adding the squares of x and z first), so the digits are those of the
-    NumPy formula it replaced."""
+    the mean distance to sqrt(dim) (the sums in NumPy's order: ``w @ Y``, x² + z² first)."""
     n, d = Y.shape
     wsum = np.sum(w)
     c = np.dot(w, Y) / wsum

@@ -1,14 +1,7 @@
 """The jaw-line outline of CANDIDE-3: the mesh edges a sliding jaw-line (contour) landmark may
-lie on, as model data.
-
-The dynamic contour (:mod:`candidefit.fit.contour`) matches each jaw-line landmark to the nearest
-point of the projected outline. The candidate edges are those of the lower face: below the
-eyes, and either on the mesh boundary (the chin and jaw silhouette of a frontal face) or away
-from the mouth (the cheek and jaw edges that become the silhouette of a turned face). The
-lips' contact line (a boundary of the mesh, at ``y = MOUTH_LINE_Y``) is not an outline.
-
-The constants are in CANDIDE-3 model units (the neutral face spans about -1 to 1 in y, with the
-eyes near y = 0.4 and the mouth at y = -0.46)."""
+lie on (:mod:`candidefit.fit.contour` matches each to the nearest point of the projected outline).
+The constants are in model units (the neutral face spans about -1 to 1 in y, the eyes near
+y = 0.4, the mouth at y = -0.46)."""
 
 from __future__ import annotations
 
@@ -31,8 +24,10 @@ _Y_TOL = 1e-6
 
 def jaw_outline_edges(model: CandideModel) -> np.ndarray:
     """Edges (E, 2; sorted vertex pairs, in lexicographic order) on which a jaw-line landmark may
-    slide: both vertices of the neutral mesh below ``EYE_LINE_Y``, and a boundary edge not on the
-    lips' contact line ``y = MOUTH_LINE_Y``, or a vertex beyond ``|x| = MOUTH_HALF_WIDTH``."""
+    slide: both vertices of the neutral mesh below ``EYE_LINE_Y`` (the lower face), and a boundary
+    edge (the chin and jaw silhouette of a frontal face) not on the lips' contact line
+    ``y = MOUTH_LINE_Y``, or a vertex beyond ``|x| = MOUTH_HALF_WIDTH`` (the cheek and jaw edges
+    that become the silhouette of a turned face)."""
     T = model.triangles
     E = np.sort(np.concatenate([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]]), axis=1)
     u, counts = np.unique(E, axis=0, return_counts=True)
