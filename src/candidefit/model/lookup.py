@@ -7,7 +7,8 @@ from pathlib import Path
 
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
-from candidefit.model.wfm import _read_bytes, parse_wfm, read_wfm
+from candidefit.model.wfm import parse_wfm, read_wfm
+from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
 
 __all__ = ["find_model", "load_model", "given_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
@@ -93,7 +94,7 @@ def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
     from candidefit.util.atomic import write_file
 
     source = Path(source)
-    data = _read_bytes(source)
+    data = read_regular_file(source, MODEL_MAX_BYTES, "model")
     parse_wfm(data, source)  # validates; raises InputError naming the file and line
     dest = Path(dest) if dest is not None else user_model_path()
     return write_file(dest, data)

@@ -22,6 +22,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
+from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
 
 __all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
@@ -302,20 +303,12 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
 
 
 def read_wfm(path: str | Path) -> CandideModel:
-    """Read a CANDIDE ``.wfm`` model file.
+    """Read a CANDIDE ``.wfm`` model file (a regular file of at most
+    :data:`~candidefit.util.files.MODEL_MAX_BYTES`, read without blocking).
 
     Raises InputError: the file cannot be read or is malformed (the message names the file and line)."""
     path = Path(path)
-    return parse_wfm(_read_bytes(path), path)
-
-
-def _read_bytes(path: Path) -> bytes:
-    """Contents of ``path``: a regular file of at most
-    :data:`~candidefit.util.files.MODEL_MAX_BYTES` (16 MiB); a missing, unreadable or special file
-    (directory, FIFO, device) is an InputError, raised without blocking."""
-    from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
-
-    return read_regular_file(path, MODEL_MAX_BYTES, "model")
+    return parse_wfm(read_regular_file(path, MODEL_MAX_BYTES, "model"), path)
 
 def _fmt(x: float) -> str:
     return repr(float(x)) if abs(x) >= 1e-6 or x == 0.0 else f"{x:.17g}"
