@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, TypeVar
 
 import numpy as np
@@ -73,10 +74,7 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule,
             c = float(np.einsum("ij,ij->", d_new, d_new))
             return (new, c, d_new) if c < cost else None
 
-        def damped(m: float, H: np.ndarray = H, g: np.ndarray = g) -> np.ndarray:
-            return solve(H, g, m)
-
-        state, mu = damped_step(damped, trial, mu, rule.max_tries, rule.mu_min)
+        state, mu = damped_step(partial(solve, H, g), trial, mu, rule.max_tries, rule.mu_min)
         if state is None:
             break
         cam, c_new, d = state
