@@ -713,12 +713,13 @@ def test_the_fit_does_not_depend_on_where_and_how_large_the_face_is_in_the_image
         assert r.diagnostics.mse_px2 == pytest.approx(k * k * ref.diagnostics.mse_px2, rel=1e-6)
 
 
-@pytest.mark.parametrize("kw", [{"camera": "weak"}, {"method": "WP-S"}, {"method": "A6-WP"}])
+@pytest.mark.parametrize("kw", [{"camera": "weak"}, {"method": "WP-S"}, {"method": "A6-WP"}, {"method": "A6"}])
 def test_weak_perspective_fits_do_not_depend_on_the_size_of_the_face(model, face, kw):
-    """Landmarks scaled by up to 100 give the same weak-perspective fit to 1e-9: the camera's scale
-    and translation step in units of the landmarks' RMS radius (WeakPerspectiveCamera.step_basis).
-    Before, the damping floor (relative to the largest diagonal of JᵀJ) damped those two columns
-    ~k² more (image_0010.pts, WP-S: |Δparam| 3.5e-3 at k=30)."""
+    """Landmarks scaled by up to 100 give the same weak-perspective fit and camera to 1e-9: the
+    camera's scale and translation step in units of the landmarks' RMS radius
+    (WeakPerspectiveCamera.step_basis, in the solver and in A/A6's camera refinement). Before, the
+    damping floor (relative to the largest diagonal of JᵀJ) damped those two columns ~k² more
+    (image_0010.pts, WP-S: |Δparam| 3.5e-3 at k=30; A: the rotation 1.2e-5 rad at k=100)."""
     s, a, v, cam = face
     scheme = get_scheme("ibug68", model)
     f = _landmarks(scheme, cam, v, noise=1.0, seed=3)
@@ -730,3 +731,5 @@ def test_weak_perspective_fits_do_not_depend_on_the_size_of_the_face(model, face
         np.testing.assert_allclose(r.parameters.s, ref.parameters.s, rtol=0, atol=1e-9)
         np.testing.assert_allclose(r.parameters.a, ref.parameters.a, rtol=0, atol=1e-9)
         assert r.diagnostics.mse_px2 == pytest.approx(k * k * ref.diagnostics.mse_px2, rel=1e-9)
+        np.testing.assert_allclose(r.camera.rvec, ref.camera.rvec, rtol=0, atol=1e-9)
+        assert r.camera.scale == pytest.approx(k * ref.camera.scale, rel=1e-9)

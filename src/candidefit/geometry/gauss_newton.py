@@ -53,21 +53,26 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule,
     """The camera minimising ``Σ ‖P(X_i) − x_i‖²`` over its parameters for fixed points X (N, 3)
     seen at x (N, 2) (the landmark term of Eq. 10), by damped Gauss–Newton steps
     (:func:`damped_step`, ``solve(H, g, μ) -> δ``) from ``camera`` under ``rule``; each step is
-    taken only if it strictly lowers ``|r|²`` (a step leaving the valid parameters is rejected).
+    taken only if it strictly lowers ``|r|²`` (a step leaving the valid parameters is rejected), in
+    the camera's ``step_basis`` for x (so that the result does not depend on x's position and size).
     Returns a camera of the same class, ``camera`` itself when no step lowered the error."""
     x = np.asarray(x, dtype=float)
     cam: Any = camera
     mu = rule.mu0
+    centre = x.mean(axis=0)
+    L = cam.step_basis(centre, float(np.sqrt(np.mean(np.sum((x - centre) ** 2, axis=1)))))
     d = cam.project(X) - x
     for _ in range(rule.max_steps):
         r = d.ravel()
         J = cam.jacobian_params(X).reshape(r.size, -1)
+        if L is not None:
+            J = J @ L
         cost = float(r @ r)
         H, g = J.T @ J, J.T @ r
 
         def trial(delta: np.ndarray, cam=cam, cost=cost):
             try:
-                new = cam.stepped(delta)
+                new = cam.stepped(delta if L is None else L @ delta)
             except InputError:
                 return None
             d_new = new.project(X) - x
