@@ -15,9 +15,9 @@ import scipy.optimize
 from candidefit.errors import FitError, InputError
 from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
 from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
-from candidefit.geometry.gauss_newton import CONVERGED, refine_camera
+from candidefit.geometry.cameras.pinhole import projection_jacobian
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
-from candidefit.geometry.rotations import axis_angle_from_matrix
+from candidefit.geometry.rotations import axis_angle_from_matrix, skew
 
 __all__ = [
     "estimate_projective_dlt",
@@ -125,29 +125,22 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
-def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray | None
-                            ) -> tuple[np.ndarray, float, np.ndarray]:
+def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """``(R, scale, t)`` of the closed-form weak-perspective camera of
-    :func:`estimate_weak_perspective` for checked points (``w`` None: unweighted)."""
-    if w is None:
-        Xm, xm = X.mean(axis=0), x.mean(axis=0)
-        At, *_ = np.linalg.lstsq(X - Xm, x - xm, rcond=None)
-    else:
-        Xm = np.average(X, axis=0, weights=w)
-        xm = np.average(x, axis=0, weights=w)
-        sw = np.sqrt(w)[:, None]
-        At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
+    :func:`estimate_weak_perspective` for checked points with weights ``w``."""
+    Xm = np.average(X, axis=0, weights=w)
+    xm = np.average(x, axis=0, weights=w)
+    sw = np.sqrt(w)[:, None]
+    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
     R, sv = _rotations_of_rows(At.T)
     s = float(sv.mean())
     return R, s, xm - s * R[:2] @ Xm
 
 
-def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
-                              refine: bool = False) -> WeakPerspectiveCamera:
+def estimate_weak_perspective(X: Any, x: Any, weights: Any = None) -> WeakPerspectiveCamera:
     """Closed-form weak-perspective camera: the (weighted) affine least squares ``x ≈ A X + b``
     (H&Z Algorithm 7.2), ``A`` replaced by the nearest scaled rotation ``s R[:2]`` (``R[:2] = U Vᵀ``,
-    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``; ``refine`` polishes it by damped Gauss–Newton to
-    convergence (:func:`candidefit.geometry.gauss_newton.refine_camera`, rule ``CONVERGED``).
+    ``s = mean(Σ)``), ``t = x̄ - s R[:2] X̄``.
 
     Raises
     ------
@@ -164,10 +157,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None,
     _check_spread(X, w, what, 3)
     _check_spread(x, w, what, 2)
     R, s, t = weak_perspective_affine(X, x, w)
-    cam = WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
-    if refine:
-        cam = refine_camera(cam, X, x, CONVERGED, weights=w).normalized()
-    return cam
+    return WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
 
 
 def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
@@ -238,24 +228,10 @@ class _PinholePose:
             self.ok, self.cost = False, math.inf
 
     def jacobian(self, sw: np.ndarray, estimate_focal: bool) -> np.ndarray:
-        """``d r / d [δ, t(, f)]``, shape (2N, 6 or 7)."""
-        Y, Xc, q, f = self.Y, self.Xc, self.q, self.f
-        g = (f / Xc[:, 2])[:, None, None] * sw[:, :, None]  # (N, 1, 1)
-        D = np.zeros((len(Y), 2, 3))  # d x / d Xc
-        D[:, 0, 0] = 1.0
-        D[:, 1, 1] = 1.0
-        D[:, :, 2] = -q
-        D *= g
-        n = 7 if estimate_focal else 6
-        J = np.empty((len(Y), 2, n))
-        # d Xc / d δ = -[Y]_x: columns (0, -Y2, Y1), (Y2, 0, -Y0), (-Y1, Y0, 0)
-        J[:, :, 0] = D[:, :, 2] * Y[:, None, 1] - D[:, :, 1] * Y[:, None, 2]
-        J[:, :, 1] = D[:, :, 0] * Y[:, None, 2] - D[:, :, 2] * Y[:, None, 0]
-        J[:, :, 2] = D[:, :, 1] * Y[:, None, 0] - D[:, :, 0] * Y[:, None, 1]
-        J[:, :, 3:6] = D
-        if estimate_focal:
-            J[:, :, 6] = q * sw
-        return J.reshape(-1, n)
+        """``d r / d [δ, t(, f)]``, shape (2N, 6 or 7): ``d Xc / d δ = −[Y]_x``."""
+        D = projection_jacobian(self.f, self.Xc) * sw[:, :, None]  # d x / d Xc (N, 2, 3)
+        cols = [D @ -skew(self.Y), D] + ([(self.q * sw)[:, :, None]] if estimate_focal else [])
+        return np.concatenate(cols, axis=2).reshape(2 * len(self.Y), -1)
 
 
 def _focal_in_range(focal_range: tuple[float, float] | None, f: float) -> float:
