@@ -1,4 +1,4 @@
-"""Tests of candidefit.evaluation.aflw_data / aflw (``evaluate --data aflw2000``): AFLW2000-3D's angle
+"""Tests of candidefit.evaluation.aflw_data / aflw (``evaluate aflw2000``): AFLW2000-3D's angle
 convention checked on the data set's exact-pose images (their ``.mat`` files), the one frame change from
 a camera rotation (candidefit, solvePnP, eos) to AFLW's convention, the metrics, the reader's bad input
 and the command's JSON keys."""
@@ -452,7 +452,7 @@ def test_read_aflw_refuses_a_missing_or_malformed_file(tmp_path, damage):
 
 @needs_aflw
 def test_cli_json_has_the_keys(tmp_path):
-    """``evaluate --data aflw2000 --json`` on a few faces: one JSON object with the issue's keys."""
+    """``evaluate aflw2000 --json`` on a few faces: one JSON object with the issue's keys."""
     from tests.forked_cli import run_cli
 
     pytest.importorskip("matplotlib", reason="-o writes plots (the plot extra)")

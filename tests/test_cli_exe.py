@@ -489,10 +489,10 @@ def test_json_to_a_slow_reader_is_whole_after_sigint(shared_dir, tmp_path):
 
 @pytest.mark.slow
 def test_bench_video_interrupted_is_no_result(shared_dir, tmp_path):
-    """``bench --video --json``, SIGINT while it tracks (its table's temporary file exists): exit
+    """``bench video --json``, SIGINT while it tracks (its table's temporary file exists): exit
     130, one 'interrupted' line, nothing on stdout (the frames done are not the benchmark's
     figures)."""
-    pytest.importorskip("dlib", reason="bench --video needs the detect extra")
+    pytest.importorskip("dlib", reason="bench video needs the detect extra")
     video = shared_dir / "videos" / "WolfgangLanger_Pexels.mp4"
     with open(tmp_path / "stderr", "wb") as fe:
         proc = _start_interruptible(["bench", "video", video, "--detector", "dlib", "--json"], tmp_path,

@@ -47,16 +47,13 @@ def test_the_library_names_focal_length(pts):
 
 
 def test_subsets_names_its_own_flag_for_a_bad_scheme(capsys):
-    """--scheme as elsewhere; --landmarks, its old name, still works and is named when given."""
-    for flag in ("--scheme", "--landmarks"):
-        code, out, err = _run(capsys, ["subsets", flag, "ibug70"])
-        assert code == 2 and out == ""
-        assert err.startswith(f"candidefit: error: {flag} must be one of ibug68, ") and err.endswith(
-            "got 'ibug70'\n")
-    code, out, err = _run(capsys, ["subsets", "--scheme", "muct68", "--landmarks", "ibug49"])
-    assert code == 2 and err == "candidefit: error: --landmarks is the old name of --scheme: give one\n"
-    outs = [_run(capsys, ["subsets", flag, "ibug49", "--json"])[1] for flag in ("--scheme", "--landmarks")]
-    assert outs[0] == outs[1] and json.loads(outs[0])["landmarks"] == "ibug49"
+    """--scheme as elsewhere: a bad one is one error line naming it (--landmarks, its old name, is
+    refused: tests/test_cli_ux.py)."""
+    code, out, err = _run(capsys, ["subsets", "--scheme", "ibug70"])
+    assert code == 2 and out == ""
+    assert err.startswith("candidefit: error: --scheme must be one of ibug68, ") and err.endswith("got 'ibug70'\n")
+    code, out, err = _run(capsys, ["subsets", "--scheme", "ibug49", "--json"])
+    assert code == 0 and json.loads(out)["landmarks"] == "ibug49"
 
 
 # --- options that do nothing are said so (defects 8, 9) -----------------------------------------

@@ -41,11 +41,13 @@ def test_an_option_described_above_is_named_in_one_row():
 
 
 def test_every_command_and_option_is_in_the_reference():
-    """Each command has its section, and each option of it its row there (among them those
-    the README's hand-written reference lacked: fit --gltf, track --openface/--columns/--progress)."""
+    """Each command has its section, and each option of it its row there (among them those the
+    README's hand-written reference lacked: fit --gltf, track --openface/--columns/--progress), but
+    for a hidden one (``subsets --landmarks``, an old spelling, refused)."""
     sections = {s.split("`", 1)[0]: s for s in render().split("\n## `")[1:]}
     for path, cmd in _commands(typer.main.get_command(app)):
-        opts = {o for p in cmd.params if p.param_type_name == "option" for o in (*p.opts, *p.secondary_opts)}
+        opts = {o for p in cmd.params if p.param_type_name == "option" and not p.hidden  # hidden: an old spelling
+                for o in (*p.opts, *p.secondary_opts)}
         assert path in sections and opts <= _option_names(sections[path]), (path, opts - _option_names(sections[path]))
     for path, opt in (("candidefit fit", "--gltf"), ("candidefit track", "--openface"),
                       ("candidefit track", "--columns"), ("candidefit track", "--no-progress"),

@@ -5,7 +5,6 @@ errors once and naming their flag, the same keys in the written JSON and on stdo
 from __future__ import annotations
 
 import json
-from importlib.util import find_spec
 from pathlib import Path
 
 import pytest
@@ -177,44 +176,36 @@ def test_each_subcommand_takes_its_own_options(tmp_path, capsys, args, message):
     assert not (tmp_path / "out").exists()
 
 
-def test_the_old_spellings_run_the_subcommand_with_one_warning(tmp_path, capsys):
-    """``evaluate --data DATA``, ``evaluate OPTIONS`` (synthetic), ``evaluate --prior-study`` and ``bench
-    --video FILE`` run the subcommand: the same stdout (one JSON object), one warning line naming the new
-    spelling; an unknown data set is one error line naming --data."""
-    run = ["--trials", 2, "--no-sweeps", "--variants", "A6-WP", "--json"]
-    code, new, err = _run(capsys, ["evaluate", "synthetic", *run])
-    assert code == 0 and "warning" not in err, err
-    for old, note in ((["--data", "synthetic"], "'evaluate --data synthetic' is now 'evaluate synthetic'"),
-                      (["--data=synthetic"], "'evaluate --data synthetic' is now 'evaluate synthetic'"),
-                      ([], "'evaluate' without a data set is now 'evaluate synthetic'")):
-        code, out, err = _run(capsys, ["evaluate", *old, *run])
-        assert code == 0 and err.splitlines()[0] == f"candidefit: warning: {note}", err
-        assert [ln for ln in err.splitlines() if ln.startswith("candidefit: ")] == [f"candidefit: warning: {note}"]
-        d_old, d_new = json.loads(out), json.loads(new)
-        assert set(d_old) == set(d_new) and set(d_old["variants"]) == set(d_new["variants"]) == {"A6-WP"}
-        assert d_old["variants"]["A6-WP"]["mse_px2"] == d_new["variants"]["A6-WP"]["mse_px2"]
-    code, out, err = _run(capsys, ["evaluate", "--prior-study", "--jobs", 0])
-    assert (code, out) == (2, "") and err.splitlines() == [
-        "candidefit: warning: 'evaluate --prior-study' is now 'evaluate prior'",
-        "candidefit: error: Invalid value for '--jobs' / '-j': Input should be greater than or equal to 1 (see "
-        "'candidefit evaluate prior --help')"]
-    code, out, err = _run(capsys, ["evaluate", "--data", "aflw2000", "--aflw", tmp_path / "none", "--json"])
-    assert (code, out) == (2, "") and err.splitlines() == [
-        "candidefit: warning: 'evaluate --data aflw2000' is now 'evaluate aflw2000'",
-        f"candidefit: error: {tmp_path / 'none'}: --aflw: not a directory"]
-    code, out, err = _run(capsys, ["evaluate", "--data", "aflw", "--json"])
-    assert (code, out) == (2, "") and err.splitlines() == [
-        "candidefit: error: --data must be one of aflw2000, muct, real, semantics, synthetic, got 'aflw' (the data "
-        "set is now a subcommand: 'candidefit evaluate --help')"]
-    code, out, err = _run(capsys, ["evaluate", "muc"])  # a mistyped subcommand is not the old spelling
+@pytest.mark.parametrize("args,old,new", [
+    (["evaluate", "--data", "synthetic", "--trials", 2], "evaluate --data synthetic", "evaluate synthetic"),
+    (["evaluate", "--data=muct", "--json"], "evaluate --data muct", "evaluate muct"),
+    (["evaluate", "--json", "--data", "aflw"], "evaluate --data aflw",
+     "evaluate aflw2000|muct|real|semantics|synthetic"),
+    (["evaluate", "--trials", 2, "--json"], "evaluate OPTIONS", "evaluate synthetic OPTIONS"),
+    (["evaluate", "--prior-study", "--jobs", 0], "evaluate --prior-study", "evaluate prior"),
+    (["evaluate", "aflw2000", "--landmarks", "ibug68"], "evaluate aflw2000 --landmarks ibug68",
+     "evaluate aflw2000 --landmarks both"),
+    (["bench", "--video", "clip.mp4", "--json"], "bench --video FILE", "bench video FILE"),
+    (["subsets", "--landmarks", "ibug49", "--json"], "subsets --landmarks SCHEME", "subsets --scheme SCHEME"),
+])
+def test_the_old_spellings_are_refused_naming_the_new_one(tmp_path, capsys, args, old, new):
+    """``evaluate --data DATA``, ``evaluate OPTIONS`` (synthetic), ``evaluate --prior-study``,
+    ``evaluate aflw2000 --landmarks ibug68``, ``bench --video FILE`` and ``subsets --landmarks``: one
+    error line naming the new spelling, exit 2, nothing run (no -o folder); with ``--json`` on a
+    command that takes it, the line is the one JSON object."""
+    code, out, err = _run(capsys, [*args, "-o", tmp_path / "out"] if args[0] == "evaluate" else args)
+    line = f"'candidefit {old}' is now 'candidefit {new}'"
+    assert code == 2 and err.splitlines() == [f"candidefit: error: {line}"], err
+    json_taken = "--json" in args and args[0] != "evaluate"  # the evaluate group itself takes no --json
+    assert out == (json.dumps({"error": line}, indent=2) + "\n" if json_taken else "")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_mistyped_subcommand_is_not_an_old_spelling(capsys):
+    """``evaluate muc``: Click's one usage line with its suggestion, not an old spelling's refusal."""
+    code, out, err = _run(capsys, ["evaluate", "muc"])
     assert (code, out) == (2, "") and err.splitlines() == [
         "candidefit: error: No such command 'muc'. Did you mean 'muct'? (see 'candidefit evaluate --help')"]
-    code, out, err = _run(capsys, ["bench", "--video", tmp_path / "none.mp4", "--json"])
-    assert code == 2 and list(json.loads(out)) == ["error"]  # --json: the error as its one object
-    assert err.splitlines()[0] == "candidefit: warning: 'bench --video FILE' is now 'bench video FILE'"
-    if find_spec("mediapipe") is not None:  # without it, the detector is refused first
-        assert err.splitlines()[1:] == [f"candidefit: error: {tmp_path / 'none.mp4'}: video file not found"]
-        assert json.loads(out) == {"error": f"{tmp_path / 'none.mp4'}: video file not found"}
 
 
 def test_stdout_lines_escape_odd_file_names(shared_dir, tmp_path, capsys):
@@ -292,7 +283,7 @@ def test_evaluate_real_skips_its_own_outputs_and_needs_an_annotated_photo(shared
 
 
 def test_subsets_json_lists_the_estimable_units_beside_their_counts(model, capsys):
-    code, out, _ = _run(capsys, ["subsets", "--landmarks", "ibug68", "--json"])
+    code, out, _ = _run(capsys, ["subsets", "--scheme", "ibug68", "--json"])
     d = json.loads(out)
     assert code == 0 and d["estimable_animation_units"] == len(d["estimable_animation_unit_names"]) == 52
     assert d["estimable_shape_units"] == len(d["estimable_shape_unit_names"]) == 13

@@ -207,9 +207,9 @@ def test_cli_bad_detect_scale_names_the_flag(tmp_path):
 
 
 def test_bench_video_detect_scale_is_passed_to_the_detector(tmp_path, monkeypatch, capsys):
-    """``bench --video FILE --detect-scale 0.5`` makes the detector with that scale (as track
+    """``bench video FILE --detect-scale 0.5`` makes the detector with that scale (as track
     does), before any frame is read; a bad value is one line naming the flag (exit 2), also for
-    a video that does not exist (checked first); without --video the flag is refused."""
+    a video that does not exist (checked first); without the video subcommand the flag is refused."""
     pytest.importorskip("dlib")
     from candidefit.cli.app import main
     from candidefit.photo import detectors

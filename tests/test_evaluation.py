@@ -143,7 +143,7 @@ def test_jaw_option_chooses_the_synthetic_protocol(capsys):
     (["synthetic", "--lambda-c", "1.5"], "--lambda-c"),
     (["synthetic", "--lambda", "-2"], "--lambda"),
     (["synthetic", "--variants", "A6,DLT-Z"], "DLT-Z"),
-    (["--data", "video"], "--data"),
+    (["--data", "video"], "--data"),  # the old spelling: refused naming it
     (["synthetic", "--landmarks", "ibug49"], "--landmarks"),
     (["synthetic", "--jobs", "0"], "--jobs"),
     (["synthetic", "--seed", "-1"], "--seed"),

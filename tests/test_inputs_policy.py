@@ -1,6 +1,6 @@
 """One image-input policy for every command (:data:`candidefit.photo.imaging.IMAGE_SUFFIXES`): the
-formats OpenCV reads are photos for ``fit``, ``batch`` and ``evaluate --data real`` alike; the files a
-folder holds that are not read are named once (one line, count and examples); ``evaluate --data real``
+formats OpenCV reads are photos for ``fit``, ``batch`` and ``evaluate real`` alike; the files a
+folder holds that are not read are named once (one line, count and examples); ``evaluate real``
 keeps the detections ``fit --all-faces`` keeps (the minimum score)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""MediaPipe Face Mesh: the schemes mediapipe468/478, the detector, --detector, live input, bench --video.
+"""MediaPipe Face Mesh: the schemes mediapipe468/478, the detector, --detector, live input, bench video.
 
 The scheme tests need nothing beyond the core; the detector tests skip without the extra
 ``candidefit[mediapipe]`` (and OpenCV), with the reason.

@@ -265,7 +265,7 @@ def test_no_usable_face_is_an_input_error(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------
-# candidefit evaluate --data muct
+# candidefit evaluate muct
 # ------------------------------------------------------------------------------------------
 
 SMALL = ["i000qa-fn", "ir000qa-fn", "i000qb-fn", "i000ra-fn", "i000rb-fn",

@@ -94,7 +94,7 @@ def test_prior_study_with_two_workers_gives_the_same_numbers(model, shared_dir):
 
 
 def test_study_fits_a_face_with_missing_points_as_evaluate_does(model, shared_dir):
-    """A MUCT face with unavailable points: the study's fit is ``evaluate --data muct``'s (per-face
+    """A MUCT face with unavailable points: the study's fit is ``evaluate muct``'s (per-face
     sub-scheme, the points NaN), not the fit with the points fed as 0,0, which counts them in the
     face size and so in the effective λ_t of Eq. 9."""
     from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE

@@ -140,7 +140,7 @@ def test_a_blink_raises_eyes_closed_on_a_real_clip(model, detector, scheme):
 def test_evaluate_semantics_refuses_a_file_as_output_before_running(tmp_path, capsys):
     target = tmp_path / "report"
     target.write_text("")
-    assert main(["evaluate", "--data", "semantics", "-o", str(target)]) == 2
+    assert main(["evaluate", "semantics", "-o", str(target)]) == 2
     err = capsys.readouterr().err
     assert err.strip().endswith("output folder is a file") and "Traceback" not in err
 

@@ -38,17 +38,12 @@ def test_bench_eos_without_the_surrey_model_names_the_folder(monkeypatch, tmp_pa
 
 
 @pytest.mark.parametrize("args", [["--scheme", "ibug68", "--landmarks", "muct68"],
-                                  ["--scheme", "ibug49", "--landmarks", "muct68"]])
-def test_subsets_refuses_a_scheme_and_its_old_name_that_differ(args, capsys):
-    """An explicit --scheme ibug68 (the default's value) used to lose silently to --landmarks."""
-    assert _run(capsys, ["subsets", *args]) == (2, "", "candidefit: error: --landmarks is the old name of --scheme: "
-                                                "give one\n")
-
-
-def test_subsets_takes_the_old_name_alone_or_agreeing(capsys):
-    for args in (["--landmarks", "muct68"], ["--scheme", "muct68", "--landmarks", "muct68"]):
-        code, out, _ = _run(capsys, ["subsets", *args])
-        assert code == 0 and out.startswith("scheme muct68: 47 feature points")
+                                  ["--scheme", "ibug49", "--landmarks", "muct68"], ["--landmarks", "muct68"],
+                                  ["--scheme", "muct68", "--landmarks", "muct68"]])
+def test_subsets_refuses_the_old_name_of_scheme_with_or_without_scheme(args, capsys):
+    """--landmarks (the old name of --scheme), alone, agreeing or not: one line naming --scheme, exit 2."""
+    assert _run(capsys, ["subsets", *args]) == (2, "", "candidefit: error: 'candidefit subsets --landmarks SCHEME' "
+                                                "is now 'candidefit subsets --scheme SCHEME'\n")
 
 
 def test_batch_group_subject_without_a_muct_table_is_refused(shared_dir, tmp_path, capsys):

@@ -24,6 +24,7 @@ from candidefit.cli.common import (
     cli_message,
     error_line,
     json_printed,
+    refuse_old_spelling,
     stderr_line,
     stdout_line,
 )
@@ -81,10 +82,8 @@ def info(model: Path | None = ModelOpt, json_out: bool = JsonOpt):
 
 @app.command(cls=HelpCommand)
 def subsets(
-    ctx: typer.Context,
     scheme: str = typer.Option("ibug68", "--scheme", help=f"Landmark scheme: {SCHEMES} or a CSV file."),
-    landmarks: str | None = typer.Option(None, "--landmarks", help="The old name of --scheme (kept).",
-                                         show_default=False),
+    landmarks: str | None = typer.Option(None, "--landmarks", hidden=True),  # the old name of --scheme: refused
     lambda_c: float = LambdaCOpt,
     full: bool = typer.Option(False, "--full-columns", help="Correlate the full columns of A and S (not only the "
                               "landmarks' rows)."),
@@ -95,12 +94,11 @@ def subsets(
     from candidefit.fit.subsets import check_lambda_c, split_parameters
     from candidefit.model.lookup import load_model
 
+    if landmarks is not None:
+        refuse_old_spelling("subsets --landmarks SCHEME", "subsets --scheme SCHEME")
     lc = check_lambda_c(lambda_c)
     m = load_model(model)
-    default = ctx.get_parameter_source("scheme") is ctx.get_parameter_source("help")  # not given
-    if landmarks not in (None, scheme) and not default:
-        raise InputError("--landmarks is the old name of --scheme: give one")
-    chosen = check_scheme(scheme, m) if landmarks is None else check_scheme(landmarks, m, "--landmarks")
+    chosen = check_scheme(scheme, m)
     a = split_parameters(m.A, chosen.vertex_indices, m.animation_unit_names, lc, not full, M_I=chosen.pair_rows(m.A))
     s = split_parameters(m.S, chosen.vertex_indices, m.shape_unit_names, lc, not full, M_I=chosen.pair_rows(m.S))
     out: dict[str, Any] = {"landmarks": chosen.name, "feature_points": int(len(chosen.vertex_indices)), "lambda_c": lc,

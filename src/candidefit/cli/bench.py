@@ -1,6 +1,6 @@
 """``candidefit bench``: the time of every fitting method on seeded synthetic faces, and ``bench
 video FILE``: the frames per second of ``track`` per stage. The old spelling ``bench --video
-FILE`` still runs, with one warning line naming the new one."""
+FILE`` is refused with one line naming the new one."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from candidefit.cli.common import (
     ModelOpt,
     console,
     interruptible,
-    legacy_group,
+    old_spelling_group,
     print_json,
     table,
     warning_line,
@@ -25,19 +25,18 @@ from candidefit.errors import InputError
 __all__ = ["bench"]
 
 
-def _old_spelling(args: list[str], commands: set[str]) -> tuple[list[str], str] | None:
-    """``bench --video FILE ...`` as ``bench video FILE ...`` and its warning (None: a new spelling).
+def _old_spelling(args: list[str], commands: set[str]) -> tuple[str, str] | None:
+    """``bench --video FILE`` and its new spelling (None: a new spelling).
 
     >>> _old_spelling(["--json", "--video", "clip.mp4"], {"video"})
-    (['video', 'clip.mp4', '--json'], "'bench --video FILE' is now 'bench video FILE'")
+    ('bench --video FILE', 'bench video FILE')
     """
-    if "--video" not in args or (args and args[0] in commands):
-        return None
-    i = args.index("--video")
-    return ["video", *args[i + 1:i + 2], *args[:i], *args[i + 2:]], "'bench --video FILE' is now 'bench video FILE'"
+    if "--video" in args and args[0] not in commands:
+        return "bench --video FILE", "bench video FILE"
+    return None
 
 
-bench = typer.Typer(cls=legacy_group(_old_spelling), invoke_without_command=True)
+bench = typer.Typer(cls=old_spelling_group(_old_spelling), invoke_without_command=True)
 
 
 @bench.callback()

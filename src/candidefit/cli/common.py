@@ -8,7 +8,7 @@ import functools
 import json
 import re
 import sys
-from typing import Any
+from typing import Any, NoReturn
 
 import typer
 
@@ -398,17 +398,22 @@ class HelpGroup(_PlainHelpParams, typer.core.TyperGroup):
     """A command group with a plain ``--help`` (:func:`_plain_help`)."""
 
 
-def legacy_group(rewrite):
-    """A :class:`HelpGroup` that still takes the old spelling of its commands: ``rewrite(args,
-    command_names)`` returns the arguments in the new spelling and the one warning line that says
-    so (or None: nothing to rewrite), before they are parsed."""
+def refuse_old_spelling(old: str, new: str) -> NoReturn:
+    """Refuse an old spelling of a command line: one error line naming the new one (exit 2, nothing run)."""
+    from candidefit.errors import InputError
 
-    class LegacyGroup(HelpGroup):
+    raise InputError(f"'candidefit {old}' is now 'candidefit {new}'")
+
+
+def old_spelling_group(old_spelling):
+    """A :class:`HelpGroup` that refuses the old spelling of its commands before they are parsed:
+    ``old_spelling(args, command_names)`` returns the ``(old, new)`` spellings to name, or None."""
+
+    class OldSpellingGroup(HelpGroup):
         def parse_args(self, ctx, args):  # noqa: D102 - Click's API
-            new = rewrite(list(args), set(self.commands))
-            if new is not None:
-                args, note = new
-                warning_line(note)
+            found = old_spelling(list(args), set(self.commands))
+            if found is not None:
+                refuse_old_spelling(*found)
             return super().parse_args(ctx, args)
 
-    return LegacyGroup
+    return OldSpellingGroup

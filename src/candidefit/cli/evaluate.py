@@ -1,6 +1,6 @@
 """``candidefit evaluate DATA``: the evaluation of the paper's fitting variants, one subcommand per
-data set, each printing its tables (or one JSON object) and with ``-o DIR`` writing its report; the
-old spelling ``evaluate --data DATA`` (and ``--prior-study``) still runs, with one warning line."""
+data set, each printing its tables (or one JSON object) and with ``-o DIR`` writing its report; the old
+spellings (``evaluate --data DATA``, ``--prior-study``) are refused with one line naming the new one."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import shlex
 import sys
 from contextlib import contextmanager
 from dataclasses import replace
+from itertools import pairwise
 from pathlib import Path
 
 import typer
@@ -20,10 +21,11 @@ from candidefit.cli.common import (
     console,
     env_shared,
     interruptible,
-    legacy_group,
     note_cold_kernels,
+    old_spelling_group,
     output_kept_only_if_written,
     print_json,
+    refuse_old_spelling,
     stderr_line,
     table,
     warning_line,
@@ -33,37 +35,29 @@ from candidefit.errors import InputError
 
 __all__ = ["evaluate"]
 
-def _old_spelling(args: list[str], commands: set[str]) -> tuple[list[str], str] | None:
-    """``evaluate --data DATA ...``, ``evaluate --prior-study ...`` and ``evaluate OPTIONS`` (synthetic)
-    as the subcommand they now are, and the warning that says so (None: a new spelling).
+def _old_spelling(args: list[str], commands: set[str]) -> tuple[str, str] | None:
+    """The old spelling of a data set (``evaluate --data DATA``, ``evaluate --prior-study``, options
+    without a data set) and its new one (None: a new spelling).
 
     >>> _old_spelling(["--data", "muct", "--json"], {"muct", "prior", "synthetic"})
-    (['muct', '--json'], "'evaluate --data muct' is now 'evaluate muct'")
+    ('evaluate --data muct', 'evaluate muct')
     >>> _old_spelling(["muct", "--json"], {"muct"}) is None  # so is a mistyped one ("muc")
     True
     """
     if not args or not args[0].startswith("-") or args[0] == "--help":
         return None
-    rest, data, prior, it = [], None, False, iter(args)
-    for a in it:
-        if a == "--data" or a.startswith("--data="):
-            data = a[7:] if "=" in a else next(it, "")
-        elif a == "--prior-study":
-            prior = True
-        else:
-            rest.append(a)
-    if prior:
-        return ["prior", *rest], "'evaluate --prior-study' is now 'evaluate prior'"
-    if data is None:
-        return ["synthetic", *rest], "'evaluate' without a data set is now 'evaluate synthetic'"
-    if data not in commands:
-        raise InputError(f"--data must be one of {', '.join(sorted(commands - {'prior'}))}, got {data!r} "
-                         "(the data set is now a subcommand: 'candidefit evaluate --help')")
-    return [data, *rest], f"'evaluate --data {data}' is now 'evaluate {data}'"
+    if "--prior-study" in args:
+        return "evaluate --prior-study", "evaluate prior"
+    data = [a.removeprefix("--data=") for a in args if a.startswith("--data=")]
+    data += [value for a, value in pairwise(args) if a == "--data"]
+    if not data:
+        return "evaluate OPTIONS", "evaluate synthetic OPTIONS"
+    names = sorted(commands - {"prior"})
+    return f"evaluate --data {data[0]}", f"evaluate {data[0] if data[0] in names else '|'.join(names)}"
 
 
 evaluate = typer.Typer(help="Evaluate every fitting variant of the paper on a data set.", no_args_is_help=True,
-                       cls=legacy_group(_old_spelling))
+                       cls=old_spelling_group(_old_spelling))
 
 # the options the data sets share, declared once
 OutputOpt = typer.Option(None, "-o", "--output", help="Write report.md, plots and data here.")
@@ -240,7 +234,9 @@ def aflw2000(
     from candidefit.evaluation.aflw_data import AFLW_SETS
     from candidefit.evaluation.aflw_report import write_aflw_report
 
-    sets = AFLW_SETS if landmarks in ("both", "ibug68") else (landmarks,)  # ibug68: the old spelling's default
+    if landmarks == "ibug68":
+        refuse_old_spelling("evaluate aflw2000 --landmarks ibug68", "evaluate aflw2000 --landmarks both")
+    sets = AFLW_SETS if landmarks == "both" else (landmarks,)
     with _default_named("aflw", None if aflw is not None else "the default of --aflw"):
         config = AflwConfig(aflw=aflw, sets=sets, faces=faces, variants=_variants(variants), jobs=jobs,
                             photos=not no_detect).validated()

@@ -183,16 +183,16 @@ SeedOpt = typer.Option(0, "--seed", min=0, help="Seed of the synthetic faces (>=
 LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, in (0, 1].")  # = LAMBDA_C_DEFAULT
 
 
-def check_scheme(scheme: str, model, flag: str = "--scheme"):
-    """The scheme of ``--scheme`` (``flag``), checked before any work, also where it is not used
-    (detection, tables): a bad one is an InputError naming the flag."""
+def check_scheme(scheme: str, model):
+    """The scheme of ``--scheme``, checked before any work, also where it is not used (detection,
+    tables): a bad one is an InputError naming the flag."""
     from candidefit.fit.schemes import get_scheme
 
     try:
         return get_scheme(scheme, model)
     except InputError as exc:  # a bad name names the flag (its message starts with scheme); a bad file, the file
-        named = exc.named(flag)
-        raise named if named is not exc else InputError(f"{flag}: {exc.message}", exc.path, exc.line) from None
+        named = exc.named("--scheme")
+        raise named if named is not exc else InputError(f"--scheme: {exc.message}", exc.path, exc.line) from None
 
 
 def max_pixels_limit(value: int | None) -> int:
