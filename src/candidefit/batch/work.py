@@ -182,8 +182,7 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
         try:
             rows = unit.rows(state, config)
         except Exception as exc:  # noqa: BLE001 - the unit is recorded as failed
-            rows = [face_row(state.model, {"chunk": unit.chunk, "row": 0, "source": unit.source},
-                             error=error_message(exc))]
+            rows = [face_row(state.model, unit._base(0), error=error_message(exc))]
     schema = arrow_schema(state.model, config.group is not None)
     notes = list(dict.fromkeys(" ".join(str(w.message).split()) for w in caught))
     if notes:

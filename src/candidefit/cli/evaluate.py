@@ -252,10 +252,8 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
           model: Path | None = ModelOpt):
     """The prior study: every prior over a λ_t sweep on MUCT and synthetic faces (Pareto plot with -o)."""
     from candidefit.evaluation.prior_study import run_prior_study, study_table, write_prior_study
-    from candidefit.util.workers import check_jobs
 
-    check_jobs(jobs)
-    m, jobs = _prepare(output, model, jobs)
+    m, jobs = _prepare(output, model, jobs)  # --jobs checked there (capped_jobs)
     _run("prior study", lambda bar: run_prior_study(m, jobs=jobs, seed=seed, progress=bar), write_prior_study,
          output, json_out, lambda s: s, lambda s: typer.echo(study_table(s), nl=False))
 
