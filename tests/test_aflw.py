@@ -334,8 +334,8 @@ def test_read_aflw_skips_a_row_with_a_point_far_outside_the_image(tmp_path, valu
     warned = []
     data = read_aflw(folder, warn=warned.append)
     header, row = p.read_text(encoding="utf-8").splitlines()[:2]
-    y0 = float(row.split(",")[header.split(",").index("y0")]) - 1.0  # 0-based
-    assert warned[0] == (f"{p}:2: skipping row ({rid}): point 0 ({float(value) - 1:g}, {y0:g}) lies outside "
+    y0 = float(row.split(",")[header.split(",").index("y0")])  # the file's values, 1-based as it gives them
+    assert warned[0] == (f"{p}:2: skipping row ({rid}): point 0 ({float(value):g}, {y0:g}) lies outside "
                          "the 450 x 450 image")
     assert "no landmarks in landmarks_pt3d68.csv" in warned[1] and len(warned) == 2
     assert len(data.faces) == 5 and len(data.skipped) == 2 and rid not in {f.id for f in data.faces}

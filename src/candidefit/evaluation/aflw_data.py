@@ -173,7 +173,7 @@ def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
     pts = np.array([number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
-    why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN)
+    why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN, one_based=True)
     if why:
         raise ValueError(why)
     return pts, (int(w), int(h))

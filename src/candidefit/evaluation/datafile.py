@@ -103,15 +103,22 @@ def number(cells: Sequence[str], col: dict[str, int], name: str) -> float:
     return x
 
 
-def point_outside(points: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> str | None:
+def point_outside(points: np.ndarray, size: tuple[int, int], margin: float = 0.0,
+                  one_based: bool = False) -> str | None:
     """Why a row's (N, 2) ``points`` (0-based pixel centres, NaN: missing) give no face: the first
     point outside the ``w x h`` image (widened on every side by ``margin`` times its width and
-    height), None when every point lies inside."""
+    height), shown as the file gives it (``one_based``: the file's coordinates are 1-based), None
+    when every point lies inside.
+
+    >>> point_outside(np.array([[10.0, 20.0], [4999.0, 5.0]]), (450, 450), one_based=True)
+    'point 1 (5000, 6) lies outside the 450 x 450 image'
+    """
     w, h = size
     extent = np.array([w, h], dtype=float)
     pts = np.asarray(points, dtype=float)
     bad = np.flatnonzero(np.any((pts < -0.5 - margin * extent) | (pts > (1.0 + margin) * extent - 0.5), axis=1))
     if bad.size:
         k = int(bad[0])
-        return f"point {k} ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {w} x {h} image"
+        x, y = pts[k] + float(one_based)
+        return f"point {k} ({x:g}, {y:g}) lies outside the {w} x {h} image"
     return None
