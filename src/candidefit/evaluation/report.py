@@ -283,7 +283,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
     previous run's set that this one lacks are removed, other files left. Returns the paths written."""
     from candidefit.io.fileset import FileSet
-    from candidefit.photo.outputs import _write_file
+    from candidefit.photo.outputs import write_set_file
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
 
@@ -296,7 +296,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         for name, draw in figures.items():
             draw(files.temp(f"{name}.png"))
         for name, text in texts({name: f"{name}.png" for name in figures}).items():
-            _write_file(files, name, shown_path(text).encode("utf-8"))  # undecodable names escaped
+            write_set_file(files, name, shown_path(text).encode("utf-8"))  # undecodable names escaped
         listing = files.listing()
         files.commit({**to_jsonable(summary), "outputs": {"files": listing}})
     return [folder / f["name"] for f in listing] + [folder / manifest]

@@ -21,7 +21,7 @@ from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_f
 from candidefit.util.signals import signals_deferred
 
 __all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
-           "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
+           "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -164,10 +164,10 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
         if overlay and fit.image is not None:
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
-            outputs["overlay"] = _write_file(files, f"{stem}_overlay.png", png)
+            outputs["overlay"] = write_set_file(files, f"{stem}_overlay.png", png)
         if openface:
             text = openface_text(fit, given_model(model))
-            outputs["openface"] = _write_file(files, f"{stem}.openface.csv", text.encode("utf-8"))
+            outputs["openface"] = write_set_file(files, f"{stem}.openface.csv", text.encode("utf-8"))
         gltf_model = (given_model(model)) if gltf else None
         if gltf_model is not None:
             outputs["gltf"] = []
@@ -197,8 +197,9 @@ def openface_text(fit: ImageFit, model: CandideModel) -> str:
     return openface_csv([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
 
 
-def _write_file(files: FileSet, fname: str, data: bytes) -> str:
-    """Write ``data`` as ``fname`` of the set ``files``; its final path."""
+def write_set_file(files: FileSet, fname: str, data: bytes) -> str:
+    """Write ``data`` as ``fname`` of the set ``files`` (:class:`candidefit.io.fileset.FileSet`);
+    its final path (InputError naming the file when it cannot be written)."""
     try:
         files.temp(fname).write_bytes(data)
     except OSError as exc:

@@ -26,7 +26,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, box_iou
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
-from candidefit.photo.outputs import _owned_by, _write_file, check_output_dir, output_name
+from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
 from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
@@ -566,7 +566,7 @@ class _TrackWriter:
         files["table"] = [str(out_dir / n) for n in names]
         if self.track.openface:
             text = openface_csv(loop.openface, loop.openface_columns)
-            files["openface"] = _write_file(target, f"{base}.openface.csv", text.encode("utf-8"))
+            files["openface"] = write_set_file(target, f"{base}.openface.csv", text.encode("utf-8"))
         if self.track.gltf:
             files["gltf"] = None
             if not any(r["face_found"] for r in rows):
@@ -577,7 +577,7 @@ class _TrackWriter:
             except InputError as exc:  # e.g. time stamps that do not increase: the table still stands
                 warnings_out.append(f"no glTF written: {exc.message}")
                 return
-            files["gltf"] = _write_file(target, f"{base}.glb", data)
+            files["gltf"] = write_set_file(target, f"{base}.glb", data)
 
 def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
     """A video frame with the face's wireframe (with the smoothed actions, if given)."""
