@@ -446,6 +446,15 @@ def test_progress_to_a_log_file_is_a_plain_line_each_tenth(capsys, monkeypatch):
     assert [ln.split(",")[0] for ln in lines] == [f"tracking: {4 * k}/40 ({10 * k}%)" for k in range(1, 11)] \
         + ["tracking: 40/40 (100%)"]
     assert lines[-1].endswith(" elapsed (done)") and " frames/s" in lines[0]
+    with ProgressBar("evaluate muct") as bar:  # a new phase: the last one's line, then the phase's own
+        bar(0, None)
+        for k in range(3):
+            bar(k, 2)
+        for k in range(3):
+            bar(k, 2, "identity transfer")
+    lines = [ln.split(",")[0] for ln in capsys.readouterr().err.splitlines()]
+    assert lines == [f"evaluate muct{phase}: {k}/2 ({50 * k}%)" for phase in ("", ": identity transfer")
+                     for k in (1, 2, 2)]
 
 
 def test_a_cold_kernel_cache_is_announced_once_before_the_first_fit(shared_dir, tmp_path, capsys):

@@ -362,6 +362,20 @@ def test_more_faces_asked_than_there_are_is_one_warning_and_records_the_count_us
         assert made_by == (candidefit.__version__, model.fingerprint)
 
 
+def test_the_identity_transfer_is_a_progress_phase_of_its_own(tmp_path, model):
+    """With the three other cameras of shot i000q the small file holds one whole shot: after the
+    faces' progress, the identity transfer's own (issue 23 ran it unreported after "100%")."""
+    from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
+
+    _, by = _small_file(tmp_path)
+    path, _ = _small_file(tmp_path, [by[f"i000q{c}-fn"] for c in "cde"])
+    calls: list[tuple] = []
+    r = run_evaluation(EvaluationConfig(data="muct", muct=path, variants=("A6-WP",)), model,
+                       lambda *args: calls.append(args))
+    assert calls == [(k, 13) for k in range(1, 14)] + [(1, 1, "identity transfer")]
+    assert r.summary["identity_transfer"]["shots"] == 1 and r.summary["identity_transfer"]["overall"]["faces"] == 5
+
+
 def test_muct_options_are_checked(tmp_path):
     from candidefit.cli.common import cli_message
     from candidefit.evaluation.protocol import EvaluationConfig

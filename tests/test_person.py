@@ -179,6 +179,9 @@ def test_identity_transfer_on_three_muct_shots(shared_dir):
     mirrored = [f for f in read_muct(path).faces if f.info.mirrored][:5]  # not counted
     faces += [f for f in read_muct(path).faces if f.info.camera == "a"][-1:]  # a shot of one camera
     out = identity_transfer(faces + mirrored, held=("d", "e"))
+    calls: list[tuple] = []  # two workers: the same figures, a progress call per shot
+    assert identity_transfer(faces, held=("d", "e"), jobs=2, progress=lambda *a: calls.append(a)) == out
+    assert calls == [(1, 3), (2, 3), (3, 3)]
     assert out["shots"] == 3 and out["left_out"] == 0 and set(out["per_camera"]) == {"d", "e"}
     e = out["per_camera"]["e"]
     assert e["faces"] == 3 and out["overall"]["faces"] == 6

@@ -264,7 +264,8 @@ class ProgressBar:
 
     On a stderr that is not a terminal: plain lines (``LABEL: 40/200 (20%), 0:01:10 elapsed``) at
     each further 10% or after :attr:`PLAIN_EVERY_S`, never sooner than :attr:`PLAIN_MIN_S` after
-    the previous one, and a last one at the end if any was printed."""
+    the previous one, and a last one at the end if any was printed. A call with another ``phase``
+    ends the bar so far and starts one labelled ``LABEL: PHASE``."""
 
     PLAIN_EVERY_S = 30.0  #: plain lines: at most this long between two (seconds)
     PLAIN_MIN_S = 10.0  #: plain lines: at least this long between two, and before the first
@@ -276,10 +277,16 @@ class ProgressBar:
         self._p: Any = None
         self._task: Any = None
         self._plain: dict | None = None  # the plain lines' state: start, last line's time and tenth
+        self._label = label
+        self._phase: str | None = None
 
-    def __call__(self, done: int, total: int | None) -> None:
+    def __call__(self, done: int, total: int | None, phase: str | None = None) -> None:
         if not self.enabled:
             return
+        if phase != self._phase:  # the bar so far ends, the phase's starts
+            self.__exit__()
+            self._p = self._plain = None
+            self.label, self._phase = f"{self._label}: {phase}" if phase else self._label, phase
         if self._p is None and self._plain is None:
             self._start(done, total)
         if self._plain is not None:

@@ -15,6 +15,7 @@ from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
 from candidefit.fit.fitter import Fitter, Fitters
 from candidefit.fit.person import PersonView
 from candidefit.fit.schemes import LandmarkScheme, muct68
+from candidefit.util.workers import map_in_workers, usable_cpus
 
 __all__ = ["VARIANTS", "synthetic_person", "identity_transfer", "identity_tables"]
 
@@ -94,36 +95,41 @@ def _summary(rows: list[dict]) -> dict:
     return out
 
 
+def _shot_result(fitters: Fitters, task: tuple) -> tuple[list[dict], tuple | None, int]:
+    """One shot's held-out rows, its ICC row ``(subject, joint shape of camera e, single camera-a
+    shape)`` (None without camera e held out) and the views its joint fits left out; ``task``:
+    ``(subject, by_camera, held)``."""
+    subject, by_camera, held = task
+    scheme = muct68()
+    rows, joints, left_out = _transfer_rows(fitters, by_camera, scheme, held)
+    icc_row = None
+    if "e" in joints:
+        single = fitters.get(by_camera["a"].scheme(scheme)).fit(by_camera["a"].landmarks,
+                                                               image_size=MUCT_IMAGE_SIZE).parameters.s
+        icc_row = (subject, joints["e"], single)
+    return rows, icc_row, left_out
+
+
 def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None, held: Sequence[str] = MUCT_CAMERAS,
-                      progress: Callable[[int, int], None] | None = None) -> dict:
+                      progress: Callable[[int, int], None] | None = None, jobs: int = 1) -> dict:
     """Each camera of a MUCT shot (the five not mirrored views of ``faces``) held out in turn: its MSE
     with a shape held (:data:`VARIANTS`) against the shape fitted jointly from the other four
-    (:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`).
+    (:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`); ``jobs`` worker processes
+    (the same figures for any number), ``progress(done, total)`` after each shot.
 
     Returns ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
     ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape within a
     quarter of the gap between the mean shape and the free fit, and better than the mean of four),
     ``icc`` (joint shapes of cameras a–d and single camera-a shapes over a subject's sessions),
     ``shots``, ``left_out`` (views the joint fits left out)."""
-    fitters = fitters or Fitters()
-    scheme = muct68()
     shots = _shots(faces)
-    rows: list[dict] = []
-    icc_rows: list[tuple[int, np.ndarray, np.ndarray]] = []
-    left_out = 0
-    for i, ((subject, _, _), by_camera) in enumerate(shots.items()):
-        shot_rows, joints, n_out = _transfer_rows(fitters, by_camera, scheme, held)
-        rows += shot_rows
-        left_out += n_out
-        if "e" in joints:
-            single = fitters.get(by_camera["a"].scheme(scheme)).fit(by_camera["a"].landmarks,
-                                                                   image_size=MUCT_IMAGE_SIZE).parameters.s
-            icc_rows.append((subject, joints["e"], single))
-        if progress is not None:
-            progress(i + 1, len(shots))
+    tasks = [(subject, by_camera, tuple(held)) for (subject, _, _), by_camera in shots.items()]
+    done = map_in_workers(_shot_result, tasks, min(jobs, usable_cpus()), state=fitters or Fitters(),
+                          chunk_size=1, progress=progress, what="an identity transfer")
+    rows = [row for shot_rows, _, _ in done for row in shot_rows]
     per_camera = {c: _summary(rs) for c in held if (rs := [r for r in rows if r["camera"] == c])}
-    out = {"shots": len(shots), "left_out": left_out, "per_camera": per_camera,
-           "overall": _summary(rows) if rows else {}, "icc": _icc(icc_rows)}
+    out = {"shots": len(shots), "left_out": sum(n for _, _, n in done), "per_camera": per_camera,
+           "overall": _summary(rows) if rows else {}, "icc": _icc([r for _, r, _ in done if r is not None])}
     if "e" in per_camera:
         e = per_camera["e"]
         out["targets"] = {"joint_within_quarter_gap": bool(e["joint"] <= e["bound"]),
@@ -165,10 +171,10 @@ def identity_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]
                  ["single image, camera a", shown[1], str(icc["subjects"])]])}
 
 
-def muct_identity(config, model=None) -> dict:
+def muct_identity(config, model=None, progress: Callable[[int, int], None] | None = None) -> dict:
     """:func:`identity_transfer` of the faces of a MUCT evaluation (``config``: its validated
-    :class:`~candidefit.evaluation.protocol.EvaluationConfig`: the file, subset and face count),
-    fitted with the default options; its ``wall_time_s`` added."""
+    :class:`~candidefit.evaluation.protocol.EvaluationConfig`: the file, subset, face count and
+    jobs), fitted with the default options; its ``wall_time_s`` added."""
     import time
 
     from candidefit.evaluation.muct_data import read_muct, select_faces
@@ -177,6 +183,7 @@ def muct_identity(config, model=None) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the evaluation has reported the file's skipped rows
         data = read_muct(config.muct)
-    out = identity_transfer(select_faces(data.faces, config.subset, config.faces), Fitters(model))
+    out = identity_transfer(select_faces(data.faces, config.subset, config.faces), Fitters(model),
+                            progress=progress, jobs=config.jobs)
     out["wall_time_s"] = time.perf_counter() - t0
     return out

@@ -515,11 +515,12 @@ class EvaluationResult:
 
 
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
-                   progress: Callable[[int, int], None] | None = None, detector="auto",
+                   progress: Callable[..., None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
-    group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
-    ``summary["warnings"]`` either way)."""
+    """Run the experiment (``progress(done, total)`` after each face, on MUCT then
+    ``progress(done, total, "identity transfer")`` after each shot of the identity transfer;
+    ``detector``: the ``dlib`` group's, "auto": dlib's; ``warn`` also receives each warning line,
+    which are in ``summary["warnings"]`` either way)."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -551,7 +552,8 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
-        summary["identity_transfer"] = muct_identity(config, model)  # issue 23
+        identity_progress = None if progress is None else (lambda d, t: progress(d, t, "identity transfer"))
+        summary["identity_transfer"] = muct_identity(config, model, identity_progress)  # issue 23
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_
