@@ -14,7 +14,6 @@ from candidefit.evaluation.synthetic import (
     SyntheticGenerator,
     face_seeds,
     fold_free_limits,
-    generate_face,
     generate_faces,
     max_displacement,
     noise_floor,
@@ -31,7 +30,7 @@ def scheme(model):
 @pytest.fixture(scope="module")
 def gen(model, scheme):
     """One generator of the default configuration (jaw="silhouette") for the tests that draw
-    faces one at a time: generate_face would recompute the fold-free limits for each."""
+    faces one at a time: a new generator would recompute the fold-free limits for each."""
     return SyntheticGenerator(model, scheme)
 
 
@@ -123,7 +122,7 @@ def test_noise_floor_is_two_sigma_squared(scheme, faces):
 
 def test_all_scheme_has_every_used_vertex(model):
     sc = get_scheme("all", model)
-    f = generate_face(model, sc, 3)
+    f = SyntheticGenerator(model, sc).face(3)
     assert f.landmarks.shape == (104, 2) and np.all(np.isfinite(f.landmarks))
 
 
@@ -132,13 +131,13 @@ def test_all_scheme_has_every_used_vertex(model):
                                          ("active_action_units", -2)])
 def test_bad_ranges_refused(model, scheme, field, value):
     with pytest.raises(InputError, match=field.split("_")[0] if field != "noise_px" else "noise"):
-        generate_face(model, scheme, 0, SyntheticConfig(**{field: value}))
+        SyntheticGenerator(model, scheme, SyntheticConfig(**{field: value}))
 
 
 def test_impossible_ranges_refused_not_looped_forever(model, scheme):
     cfg = SyntheticConfig(active_action_units=None, animation_amplitude=0.2, max_resample=2)
     with pytest.raises(InputError, match="fold-free"):
-        generate_face(model, scheme, 0, cfg)
+        SyntheticGenerator(model, scheme, cfg).face(0)
 
 
 def _segment_distance(q, a, b):
@@ -190,7 +189,7 @@ def test_silhouette_faces_fit_nearly_exactly_with_the_dynamic_contour(model, sch
 
 def test_bad_jaw_mode_refused(model, scheme):
     with pytest.raises(InputError, match="jaw"):
-        generate_face(model, scheme, 0, SyntheticConfig(jaw="chin"))
+        SyntheticGenerator(model, scheme, SyntheticConfig(jaw="chin"))
 
 
 DIGEST = json.loads((Path(__file__).parent / "synthetic_digest.json").read_text())
@@ -221,7 +220,7 @@ def test_faces_match_the_recorded_digest(model, case):
 
 @pytest.mark.parametrize("jaw", ["silhouette", "vertices"])
 def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
-    """Drawn one at a time (a generator's face, and generate_face: a new generator each), in
+    """Drawn one at a time (a generator's face, and a new generator's), in
     batches of 3 or all together, face i is the same, bit for bit."""
     cfg = SyntheticConfig(jaw=jaw)
     seeds = face_seeds(3, 8)
@@ -231,8 +230,8 @@ def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
     chunked = gen.faces(seeds)
     for i, (f, g) in enumerate(zip(together, chunked, strict=True)):
         single = [gen.face(seeds[i], index=i)]
-        if i in (0, 5):  # generate_face recomputes the generator's set-up: two faces suffice
-            single.append(generate_face(model, scheme, seeds[i], cfg, index=i))
+        if i in (0, 5):  # a new generator recomputes the set-up: two faces suffice
+            single.append(SyntheticGenerator(model, scheme, cfg).face(seeds[i], index=i))
         for other in (g, *single):
             assert (other.index, other.resamples, other.active_units) == (i, f.resamples, f.active_units)
             assert (other.yaw, other.pitch, other.roll) == (f.yaw, f.pitch, f.roll)
@@ -244,15 +243,12 @@ def test_a_face_does_not_depend_on_its_batch(model, scheme, jaw):
     first, second = gen.face(rng), gen.face(rng)
     assert not np.array_equal(first.shape, second.shape)
     rng = np.random.default_rng(99)
-    np.testing.assert_array_equal(generate_face(model, scheme, rng, cfg).shape, first.shape)
+    np.testing.assert_array_equal(SyntheticGenerator(model, scheme, cfg).face(rng).shape, first.shape)
 
 
-def test_the_fold_test_decides_as_e_flip(model, gen, monkeypatch):
-    """SyntheticGenerator's batched fold test (signs of c_k·n(T̄_k)) gives e_flip(v̂) == 0 for
-    every mesh, folded or not, and hands the meshes with a triangle at the edge of turning
-    (here: collapsed to a segment, c_k = 0) to e_flip itself."""
-    import candidefit.evaluation.synthetic as synthetic
-
+def test_the_fold_test_decides_as_e_flip(model):
+    """SyntheticGenerator's fold test, e_flip of the batch of meshes at once, gives e_flip(v̂) == 0
+    of each mesh, folded or not, a triangle collapsed to a segment too."""
     n = model.n_vertices
     rng = np.random.default_rng(5)
     basis = np.hstack([model.S, model.A])
@@ -264,7 +260,4 @@ def test_the_fold_test_decides_as_e_flip(model, gen, monkeypatch):
     meshes = np.concatenate([meshes, collapsed[None], model.vertices[None]])
     want = np.array([e_flip(v, model.vertices, model.triangles) == 0 for v in meshes])
     assert 10 < want.sum() < len(meshes) - 10  # both kinds, plenty of each
-    calls = []
-    monkeypatch.setattr(synthetic, "e_flip", lambda *a: calls.append(1) or e_flip(*a))
-    np.testing.assert_array_equal(gen._fold_free(meshes), want)
-    assert 1 <= len(calls) <= 3  # the collapsed mesh (and at most a chance near-90° one or two)
+    np.testing.assert_array_equal(np.asarray(e_flip(meshes, model.vertices, model.triangles)) == 0, want)

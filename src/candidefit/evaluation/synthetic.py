@@ -12,7 +12,7 @@ import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
-from candidefit.fit.prior import e_flip, triangle_normals
+from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
 from candidefit.model.candide import CandideModel
 
@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 JAW_MODES = ("silhouette", "vertices")
 
 __all__ = ["JAW_MODES", "SyntheticConfig", "SyntheticFace", "max_displacement", "fold_free_limits", "face_seeds",
-           "SyntheticGenerator", "generate_face", "generate_faces", "noise_floor"]
+           "SyntheticGenerator", "generate_faces", "noise_floor"]
 
 
 @dataclass(frozen=True)
@@ -158,9 +158,9 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
 
 class SyntheticGenerator:
     """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces;
-    what they share (unit displacements, fold-free limits, neutral normals, the contour setup) is
-    computed once. Each face is the one :func:`generate_face` draws from the same seed, bit for
-    bit. InputError naming the field for bad ranges."""
+    what they share (unit displacements, fold-free limits, the contour setup) is computed once.
+    A face depends only on its seed, bit for bit, not on its batch. InputError naming the field
+    for bad ranges."""
 
     #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
     chunk_size = 64
@@ -179,12 +179,6 @@ class SyntheticGenerator:
         self._a_low, self._a_high, self._a_div = -lim_a[:, 1], lim_a[:, 0], np.maximum(d_a, 1e-12)
         ka = model.n_animation_units
         self._n_active = ka if config.active_action_units is None else min(int(config.active_action_units), ka)
-        # the fold test's triangles (a degenerate neutral one, n(T̄_k) = 0, never flips) and their
-        # neutral normals, by component
-        n_bar = triangle_normals(model.vertices, model.triangles)
-        keep = np.any(n_bar != 0.0, axis=1)
-        self._tri = tuple(np.ascontiguousarray(model.triangles[keep, j]) for j in range(3))
-        self._n_bar = tuple(np.ascontiguousarray(n_bar[keep, j]) for j in range(3))
         self._used = np.asarray(model.used_vertices)
         # jaw="silhouette": the fit's dynamic-contour setup and the feature points it moves
         self._contour: tuple[FitSetup, np.ndarray] | None = None
@@ -207,22 +201,6 @@ class SyntheticGenerator:
         a[active] = rng.uniform(self._a_low[active], self._a_high[active]) / self._a_div[active]
         return s, a, tuple(int(i) for i in active)
 
-    def _fold_free(self, v_hat: np.ndarray) -> np.ndarray:
-        """``E_flip(v̂) = 0`` for a batch of meshes (B, N, 3): bool (B,), tested on the sign of
-        ``c_k·n(T̄_k)`` (``c = e1 × e2``), a triangle within rounding of 0 decided by ``e_flip`` itself."""
-        i0, i1, i2 = self._tri
-        p0 = v_hat[:, i0]
-        e1, e2 = v_hat[:, i1] - p0, v_hat[:, i2] - p0  # (B, T, 3)
-        ax, ay, az = np.moveaxis(e1, -1, 0)
-        bx, by, bz = np.moveaxis(e2, -1, 0)
-        nx, ny, nz = self._n_bar
-        dots = (ay * bz - az * by) * nx + (az * bx - ax * bz) * ny + (ax * by - ay * bx) * nz  # (B, T)
-        free = ~np.any(dots < 0.0, axis=-1)
-        scale = np.sum(np.abs(e1), axis=-1) * np.sum(np.abs(e2), axis=-1)
-        for b in np.flatnonzero(np.any(np.abs(dots) <= 1e-9 * scale, axis=-1)):
-            free[b] = e_flip(v_hat[b], self.model.vertices, self.model.triangles) == 0
-        return free
-
     def _true_meshes(self, rngs: list) -> list:
         """Steps 1-3 for every stream: ``(s, a, active, v̂, resamples)`` per face, drawing again
         (from the same stream) the faces whose mesh folds, round by round."""
@@ -232,7 +210,7 @@ class SyntheticGenerator:
         for resamples in range(self.config.max_resample + 1):
             draws = [self._draw_parameters(rngs[i]) for i in pending]
             meshes = [model.deform(s, a) for s, a, _ in draws]
-            ok = self._fold_free(np.stack(meshes))
+            ok = np.asarray(e_flip(np.stack(meshes), model.vertices, model.triangles)) == 0
             for i, (s, a, active), v, good in zip(pending, draws, meshes, ok, strict=True):
                 if good:
                     out[i] = (s, a, active, v, resamples)
@@ -302,19 +280,10 @@ class SyntheticGenerator:
         return out
 
 
-def generate_face(model: CandideModel, scheme: LandmarkScheme, seed, config: SyntheticConfig | None = None,
-                  index: int = 0) -> SyntheticFace:
-    """Draw one synthetic face from ``seed`` (an int, SeedSequence or Generator); ``index`` is
-    stored in it. Makes a new :class:`SyntheticGenerator` (about 0.5 s): hold one, or call
-    :func:`generate_faces`, for many. InputError for bad ranges or no fold-free mesh in
-    ``max_resample + 1`` draws."""
-    return SyntheticGenerator(model, scheme, config).face(seed, index)
-
-
 def generate_faces(model: CandideModel, scheme: LandmarkScheme, n: int, seed: int = 0,
                    config: SyntheticConfig | None = None) -> list[SyntheticFace]:
     """Draw ``n`` faces, face ``i`` from the ``i``-th child of ``SeedSequence(seed)``
-    (:meth:`SyntheticGenerator.faces`: each face as :func:`generate_face` draws it)."""
+    (:meth:`SyntheticGenerator.faces`)."""
     seeds = face_seeds(seed, n)
     if not seeds:  # as before: no face, nothing checked
         return []
