@@ -11,7 +11,6 @@ import pytest
 from candidefit.evaluation.consistency import (
     FitParams,
     _swap_sides,
-    head_pose,
     identity_consistency,
     intraclass_correlation,
     mirror_consistency,
@@ -154,13 +153,14 @@ def test_mirror_consistency(model):
 
 
 # ------------------------------------------------------------------------------------------
-# The fast head pose
+# A record's head pose
 # ------------------------------------------------------------------------------------------
 
-def test_head_pose_matches_pose_dict(model):
+def test_a_records_head_pose_is_the_fits_pose(model):
     if not MUCT.is_file():
         pytest.skip(f"MUCT landmarks {MUCT} not found")
     from candidefit.evaluation.muct_data import read_muct, select_faces
+    from candidefit.evaluation.protocol import _params_of
     from candidefit.fit.fitting import fit_landmarks
     from candidefit.fit.schemes import muct68
 
@@ -170,5 +170,6 @@ def test_head_pose_matches_pose_dict(model):
         for method in ("DLT-S-lambda", "A6-WP"):
             r = fit_landmarks(f.landmarks, f.scheme(s), model, image_size=f.image_size, method=method)
             ref = r.pose.to_dict()
-            got = head_pose(r)
-            np.testing.assert_allclose(got, (ref["yaw"], ref["pitch"], ref["roll"]), atol=0.02)
+            got = _params_of(r)
+            np.testing.assert_allclose([got[k] for k in ("yaw", "pitch", "roll")],
+                                       (ref["yaw"], ref["pitch"], ref["roll"]), atol=0.02)

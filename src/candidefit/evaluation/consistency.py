@@ -10,21 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["head_pose", "UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
+__all__ = ["UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
            "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency", "mirror_consistency"]
 
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
-
-
-# --- Head pose of a fit ---------------------------------------------------------------------------
-
-def head_pose(result) -> tuple[float, float, float]:
-    """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
-    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose."""
-    pose = result.pose
-    if pose is None:
-        return (float("nan"),) * 3
-    return pose.yaw, pose.pitch, pose.roll
 
 
 # --- The model's left/right structure -------------------------------------------------------------

@@ -264,10 +264,9 @@ class FitRecord:
 
 
 def _params_of(res) -> dict:
-    """Pose (degrees) and parameters of a fit, NaN for the units it did not estimate."""
-    from candidefit.evaluation.consistency import head_pose
-
-    yaw, pitch, roll = head_pose(res)
+    """Pose (degrees; NaN without one) and parameters of a fit, NaN for the units it did not estimate."""
+    pose = res.pose
+    yaw, pitch, roll = (math.nan,) * 3 if pose is None else (pose.yaw, pose.pitch, pose.roll)
     p = res.parameters
     shape = np.full(p.s.size, np.nan)
     shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
