@@ -168,10 +168,10 @@ class EvaluationConfig:
     def to_dict(self) -> dict:
         from candidefit.util.jsonable import to_jsonable
 
-        d = to_jsonable({k: v for k, v in asdict(self).items() if k != "synthetic"})
-        for k in ("images", "muct"):
-            d[k] = None if d[k] is None else str(d[k])
-        d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
+        d = to_jsonable(asdict(self))  # tuples as lists, the synthetic ranges as a dict
+        d.update({k: None if d[k] is None else str(d[k]) for k in ("images", "muct")})
+        synthetic = d.pop("synthetic")  # last, as the reports have it
+        d["synthetic"] = synthetic if self.data == "synthetic" else None
         return d
 
 

@@ -78,9 +78,6 @@ class SyntheticConfig:
             raise InputError(f"max_resample must be >= 0, got {self.max_resample}")
         return self
 
-    def to_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
-
 
 @dataclass(frozen=True, eq=False)
 class SyntheticFace:
