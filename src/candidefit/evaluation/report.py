@@ -141,6 +141,19 @@ def _groups(summary: dict) -> list:
     return groups if groups else [None]
 
 
+def _mse_eflip_boxes(plt, per: dict, figsize, note: str, **boxplot):
+    """A figure of two box plots, MSE (log) and ``E_flip``, of the successful records of each
+    label of ``per`` (label -> records)."""
+    fig, axes = plt.subplots(1, 2, figsize=figsize)
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in recs if r.ok] or [np.nan] for recs in per.values()]
+        ax.boxplot(data, tick_labels=list(per), showmeans=True, **boxplot)
+        ax.set_title(title + note)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    return fig, axes
+
+
 def plot_boxplots(records, summary: dict, path: Path) -> Path:
     """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4), one box per group of real
     faces; failed fits are left out of the boxes and counted in the labels."""
@@ -148,26 +161,20 @@ def plot_boxplots(records, summary: dict, path: Path) -> Path:
     main = _main_records(records, summary)
     groups = _groups(summary)
     per = {(v, g): [r for r in recs if g is None or r.group == g] for v, recs in main.items() for g in groups}
-    names = list(per)
-    fig, axes = plt.subplots(1, 2, figsize=(12 if len(groups) == 1 else 16, 4.2))
     labels = [v + ("" if g is None else f" [{g}]")
               + (f"\n({sum(not r.ok for r in per[v, g])} failed)" if any(not r.ok for r in per[v, g]) else "")
-              for v, g in names]
-    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
-        data = [[getattr(r, key) for r in per[v] if r.ok] or [np.nan] for v in names]
-        ax.boxplot(data, tick_labels=labels, showmeans=True)
-        ax.set_title(title)
+              for v, g in per]
+    fig, axes = _mse_eflip_boxes(plt, dict(zip(labels, per.values(), strict=True)),
+                                 (12 if len(groups) == 1 else 16, 4.2), "")
+    for ax in axes:
         if len(groups) == 1:
             ax.tick_params(axis="x", rotation=45)
         else:
             plt.setp(ax.get_xticklabels(), rotation=60, ha="right", rotation_mode="anchor", fontsize=8)
-        if key == "mse_px2":
-            ax.set_yscale("log")
-            floor = next(iter(summary["variants"].values())).get("noise_floor")
-            if floor:
-                ax.axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
-                ax.legend()
-        ax.grid(alpha=0.3)
+    floor = next(iter(summary["variants"].values())).get("noise_floor")
+    if floor:
+        axes[0].axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
+        axes[0].legend()
     fig.suptitle(f"{summary['data']} faces: {summary['trials']}, landmarks {summary['landmarks']}")
     return _save(fig, path)
 
@@ -500,16 +507,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
 def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
     """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
     plt = _plt()
-    per = {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
-    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
-        data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
-        ax.boxplot(data, tick_labels=list(per), showmeans=True, whis=(5, 95), flierprops={"markersize": 2})
-        ax.set_title(title + ", whiskers 5-95%")
+    per = {v: [r for r in records if r.variant == v] for v in summary["variants"]}
+    fig, axes = _mse_eflip_boxes(plt, per, (13, 4.4), ", whiskers 5-95%", whis=(5, 95), flierprops={"markersize": 2})
+    for ax in axes:
         ax.tick_params(axis="x", rotation=45)
-        if key == "mse_px2":
-            ax.set_yscale("log")
-        ax.grid(alpha=0.3)
     fig.suptitle(f"MUCT: {summary['faces']} faces ({summary['subset']}), scheme muct68")
     return _save(fig, path)
 
