@@ -14,7 +14,7 @@ from candidefit.evaluation.muct_data import MUCT_CAMERAS, MUCT_IMAGE_SIZE, MuctF
 from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
 from candidefit.fit.fitter import Fitter, Fitters
 from candidefit.fit.person import PersonView
-from candidefit.fit.schemes import LandmarkScheme, muct68
+from candidefit.fit.schemes import muct68
 from candidefit.util.workers import map_in_workers, usable_cpus
 
 __all__ = ["VARIANTS", "synthetic_person", "identity_transfer", "identity_tables"]
@@ -58,34 +58,6 @@ def _shots(faces: Sequence[MuctFace]) -> dict[tuple, dict[str, MuctFace]]:
     return {k: v for k, v in sorted(shots.items()) if len(v) == len(MUCT_CAMERAS)}
 
 
-def _transfer_rows(fitters: Fitters, by_camera: dict[str, MuctFace], scheme: LandmarkScheme,
-                   held: Sequence[str]) -> tuple[list[dict], dict[str, np.ndarray], int]:
-    """The held-out rows of one shot, the joint shapes by held-out camera, and the views the
-    joint fits left out."""
-    fitter_of: dict[str, Fitter] = {c: fitters.get(f.scheme(scheme)) for c, f in by_camera.items()}
-    own = {c: fitter_of[c].fit(f.landmarks, image_size=MUCT_IMAGE_SIZE) for c, f in by_camera.items()}
-    rows, joints, left_out = [], {}, 0
-    for c in held:
-        others = [o for o in MUCT_CAMERAS if o != c]
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            joint = fitter_of[c].fit_person([PersonView(by_camera[o].landmarks, MUCT_IMAGE_SIZE,
-                                                        fitter_of[o].scheme, by_camera[o].name) for o in others])
-        left_out += len(joint.left_out)
-        joints[c] = joint.shape
-
-        def held_mse(shape, c=c) -> float:
-            fit = fitter_of[c].fit(by_camera[c].landmarks, image_size=MUCT_IMAGE_SIZE, fixed_shape=shape)
-            return fit.diagnostics.mse_px2
-
-        shapes = np.array([own[o].parameters.s for o in others])
-        rows.append({"face": by_camera[c].name, "camera": c, "joint": held_mse(joint.shape),
-                     "mean_of_four": held_mse(shapes.mean(axis=0)),
-                     "one_image": float(np.mean([held_mse(x) for x in shapes])),
-                     "mean_shape": held_mse(np.zeros(len(joint.shape))), "free": own[c].diagnostics.mse_px2})
-    return rows, joints, left_out
-
-
 def _summary(rows: list[dict]) -> dict:
     """Mean MSE of each variant over ``rows``, the faces, and the targets' bound."""
     out = {v: float(np.mean([r[v] for r in rows])) for v in VARIANTS}
@@ -101,12 +73,28 @@ def _shot_result(fitters: Fitters, task: tuple) -> tuple[list[dict], tuple | Non
     ``(subject, by_camera, held)``."""
     subject, by_camera, held = task
     scheme = muct68()
-    rows, joints, left_out = _transfer_rows(fitters, by_camera, scheme, held)
-    icc_row = None
-    if "e" in joints:
-        single = fitters.get(by_camera["a"].scheme(scheme)).fit(by_camera["a"].landmarks,
-                                                               image_size=MUCT_IMAGE_SIZE).parameters.s
-        icc_row = (subject, joints["e"], single)
+    fitter_of: dict[str, Fitter] = {c: fitters.get(f.scheme(scheme)) for c, f in by_camera.items()}
+    own = {c: fitter_of[c].fit(f.landmarks, image_size=MUCT_IMAGE_SIZE) for c, f in by_camera.items()}
+    rows, icc_row, left_out = [], None, 0
+    for c in held:
+        others = [o for o in MUCT_CAMERAS if o != c]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            joint = fitter_of[c].fit_person([PersonView(by_camera[o].landmarks, MUCT_IMAGE_SIZE,
+                                                        fitter_of[o].scheme, by_camera[o].name) for o in others])
+        left_out += len(joint.left_out)
+        if c == "e":
+            icc_row = (subject, joint.shape, own["a"].parameters.s)
+
+        def held_mse(shape, c=c) -> float:
+            fit = fitter_of[c].fit(by_camera[c].landmarks, image_size=MUCT_IMAGE_SIZE, fixed_shape=shape)
+            return fit.diagnostics.mse_px2
+
+        shapes = np.array([own[o].parameters.s for o in others])
+        rows.append({"face": by_camera[c].name, "camera": c, "joint": held_mse(joint.shape),
+                     "mean_of_four": held_mse(shapes.mean(axis=0)),
+                     "one_image": float(np.mean([held_mse(x) for x in shapes])),
+                     "mean_shape": held_mse(np.zeros(len(joint.shape))), "free": own[c].diagnostics.mse_px2})
     return rows, icc_row, left_out
 
 
