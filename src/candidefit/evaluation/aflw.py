@@ -45,7 +45,8 @@ YAW_BINS = ((0.0, 30.0), (30.0, 60.0), (60.0, 90.0))
 OVER_DEG = 10.0
 #: solvePnP's restarts: head yaws (degrees, candidefit's convention) at the frontal pitch and roll.
 PNP_RESTART_YAWS = (0.0, -40.0, 40.0, -75.0, 75.0)
-_EXTRAS = {"eos": "pip install 'candidefit[eos]'", "solvepnp": "pip install 'candidefit[image]'"}
+#: What each baseline imports, and the install line that brings it.
+_NEEDS = {"eos": ("eos", "pip install 'candidefit[eos]'"), "solvepnp": ("cv2", "pip install 'candidefit[image]'")}
 
 
 @dataclass(frozen=True)
@@ -296,11 +297,11 @@ def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str
     eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``."""
     from importlib.util import find_spec
 
-    needs = {"eos": "eos", "solvepnp": "cv2"}
     out = []
     for name in BASELINES:
-        if find_spec(needs[name]) is None:
-            warn(f"baseline {name} left out: it needs {needs[name]}: {_EXTRAS[name]}")
+        module, extra = _NEEDS[name]
+        if find_spec(module) is None:
+            warn(f"baseline {name} left out: it needs {module}: {extra}")
         elif not (Path(eos_dir) / "sfm_shape_3448.bin").is_file():
             warn(f"baseline {name} left out: no Surrey Face Model in {eos_dir} (sfm_shape_3448.bin)")
         else:

@@ -1,12 +1,5 @@
 """Tables, the Markdown report and the plots of ``candidefit evaluate aflw2000``
-(through :mod:`candidefit.evaluation.report`'s table, number and plot helpers).
-
-:func:`write_aflw_report` writes ``report.md``, ``results.json`` (the ``--json`` object and ``outputs``),
-``records.csv`` (one row per face, landmark set and method) and the plots ``geodesic.png`` (box
-plots of the geodesic error per method), ``yaw_bins.png`` (mean MAE per |yaw| bin) and
-``pitch_error.png`` (the signed pitch error against the true yaw of DLT-S-λ, A6-WP and the
-baselines).
-"""
+(:func:`write_aflw_report`; through :mod:`candidefit.evaluation.report`'s helpers)."""
 
 from __future__ import annotations
 

@@ -98,14 +98,10 @@ def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> d
     """The 104-face table: ours (mean MSE, mean e_flip, AU/SU per variant) beside the paper's."""
     recs = [r for r in records if r.face_name in protocol]
     block = _block(recs, variants)
-    table = {}
-    for v, s in block["variants"].items():
-        table[v] = {"mse_px2": s["mse_px2"], "mse_px2_median": s["mse_px2_median"],
-                    "e_flip_mean": s["e_flip_mean"], "e_flip_trial_fraction": s["e_flip_trial_fraction"],
-                    "estimated_animation_units": s["estimated_animation_units"],
-                    "estimated_shape_units": s["estimated_shape_units"], "failed": s["failed"],
-                    "paper_mse_px2": PAPER_MUCT["mse_px2"].get(v),
-                    "paper_e_flip_mean": PAPER_MUCT["e_flip_mean"].get(v)}
+    keys = ("mse_px2", "mse_px2_median", "e_flip_mean", "e_flip_trial_fraction", "estimated_animation_units",
+            "estimated_shape_units", "failed")
+    table = {v: {**{k: s[k] for k in keys}, "paper_mse_px2": PAPER_MUCT["mse_px2"].get(v),
+                 "paper_e_flip_mean": PAPER_MUCT["e_flip_mean"].get(v)} for v, s in block["variants"].items()}
     out = {"faces": block["faces"], "face_names": sorted({r.face_name for r in recs}), "selection": (
         f"the first {PAPER_PROTOCOL_FACES} subjects by number with a camera-a, not mirrored face with all "
         "68 points available; of each, the face of its first session letter"),

@@ -207,14 +207,12 @@ def plot_sweep(summary: dict, name: str, path: Path) -> Path:
             xs = [it[key] for it in items]
             ys = [np.nan if it[metric] is None else it[metric] for it in items]
             ax.plot(xs, ys, "o-", label=v)
-        if metric == "mse_px2" and synthetic and name != "noise":
-            fl = per[next(iter(per))][0].get("noise_floor")
-            if fl:
-                ax.axhline(fl, color="grey", ls="--", lw=1, label="noise floor")
+        items = next(iter(per.values()))
         if metric == "mse_px2" and synthetic and name == "noise":
-            items = next(iter(per.values()))
             ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
                     label="noise floor")
+        elif metric == "mse_px2" and synthetic and items[0].get("noise_floor"):
+            ax.axhline(items[0]["noise_floor"], color="grey", ls="--", lw=1, label="noise floor")
         ax.set_title(title)
         ax.grid(alpha=0.3)
         if xlog:
@@ -472,13 +470,12 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
     cams = summary["cameras"]
     if cams:
-        heads = [f"{c} ({b['faces']})" for c, b in cams.items()]
-        rows = [[v] + [_fmt(cams[c]["variants"][v]["mse_px2"]) + " / " + _fmt(cams[c]["variants"][v]["mse_px2_median"])
-                       for c in cams] for v in summary["variants"]]
-        out["MSE px² per camera (mean / median; faces)"] = (["variant"] + heads, rows)
-        rows = [[v] + [_pct(cams[c]["variants"][v]["e_flip_trial_fraction"]) + " / "
-                       + _fmt(cams[c]["variants"][v]["e_flip_mean"]) for c in cams] for v in summary["variants"]]
-        out["faces folded per camera (fraction / mean e_flip)"] = (["variant"] + heads, rows)
+        heads = ["variant"] + [f"{c} ({b['faces']})" for c, b in cams.items()]
+        for title, cell in (("MSE px² per camera (mean / median; faces)",
+                             lambda s: f"{_fmt(s['mse_px2'])} / {_fmt(s['mse_px2_median'])}"),
+                            ("faces folded per camera (fraction / mean e_flip)",
+                             lambda s: f"{_pct(s['e_flip_trial_fraction'])} / {_fmt(s['e_flip_mean'])}")):
+            out[title] = (heads, [[v] + [cell(cams[c]["variants"][v]) for c in cams] for v in summary["variants"]])
     tg = summary.get("targets") or {}
     if tg:
         rows = []
