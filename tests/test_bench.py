@@ -96,7 +96,7 @@ def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
     out = run_benchmark(model, n=2, methods=["DLT-S-lambda", "A6-WP"], repeat=1, eos_dir=eos_dir, jobs=(1,),
                         fit_many_faces=9)
     d = out["methods"]["DLT-S-lambda"]
-    assert out["proposed_ms_median"] == d["cpu_ms_median"] == d["ms_median"]
+    assert out["proposed_ms_median"] == d["cpu_ms_median"]
     assert out["proposed_wall_ms_median"] == d["wall_ms_median"]
     assert out["reference_ms_median"] == out["methods"]["A6-WP"]["cpu_ms_median"]
     fixed = out["proposed_fixed_contour"]

@@ -105,7 +105,6 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
     cpu_med, cpu_p90 = median_p90(cpu)
     wall_med, wall_p90 = median_p90(wall)
     return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
-            "ms_median": cpu_med, "ms_p90": cpu_p90,
             "mse_px2_mean": float(np.mean(mses)), "e_flip_mean": float(np.mean(flips))}
 
 

@@ -148,11 +148,9 @@ def muct_targets(summary: dict, records) -> dict:
     frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
     target("mse_below_a6_wp_faces", frac, "mse_below_a6_wp_faces")
     icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
-    met = (icc[DEFAULT_VARIANT] is not None and all(icc[k] is not None and icc[DEFAULT_VARIANT] > icc[k]
-                                                    for k in ("A6-WP", "DLT")))
-    out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT",
-                                               "met": None if icc[DEFAULT_VARIANT] is None or icc["A6-WP"] is None
-                                               or icc["DLT"] is None else met}
+    known = all(x is not None for x in icc.values())
+    out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT", "met": bool(
+        icc[DEFAULT_VARIANT] > icc["A6-WP"] and icc[DEFAULT_VARIANT] > icc["DLT"]) if known else None}
     target("mirror_yaw_deg_median", v.get("mirror_yaw_deg_median"), "mirror_yaw_deg_median", at_most=True)
     full = summary["faces"] >= 5000 and len(summary["variants"]) >= 9 and summary["jobs"] == 2
     t = summary.get("wall_time_s")
