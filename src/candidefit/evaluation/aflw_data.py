@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
-from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, point_outside, skip_row
+from candidefit.evaluation.datafile import SkippedRow, good_rows, number, point_outside, skip_row
 
 __all__ = [
     "AFLW_SETS",
@@ -168,7 +168,7 @@ def _pose_row(cells, col, line) -> AflwPose:
                     line)
 
 
-def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
+def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int]]:
     w, h = number(cells, col, "width"), number(cells, col, "height")
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
@@ -177,26 +177,6 @@ def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
     if why:
         raise ValueError(why)
     return pts, (int(w), int(h))
-
-
-def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> tuple[dict, int]:
-    """``{id: parse(cells, col, line)}`` of a file's good rows (a bad or repeated row: skipped,
-    one warning line) and the number of rows."""
-    col, lines = csv_rows(path, required, what)
-    out: dict = {}
-    n = 0
-    for line, cells, error in lines:
-        n += 1
-        name = cells[col["id"]].strip() if cells is not None and col["id"] < len(cells) else None
-        try:
-            if cells is None or error is not None:
-                raise ValueError(error)
-            if name in out:
-                raise ValueError("the id was already given")
-            out[name] = parse(cells, col, line)
-        except ValueError as exc:
-            skip_row(skipped, warn, path, line, name, str(exc))
-    return out, n
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
@@ -210,14 +190,13 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
     if not folder.is_dir():
         raise InputError("aflw: not a directory", folder, param="aflw")
     skipped: list[SkippedRow] = []
-    poses, n_pose = _read_table(folder / POSE_FILE, _POSE_COLUMNS, "AFLW pose", _pose_row, skipped, warn)
+    poses, n_pose = good_rows(folder / POSE_FILE, _POSE_COLUMNS, "AFLW pose", "id", _pose_row, skipped, warn)
     rows = {POSE_FILE: n_pose}
     marks = {}
     for s in sets:
         path = folder / LANDMARK_FILES[s]
-        marks[s], rows[LANDMARK_FILES[s]] = _read_table(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
-                                                        lambda cells, col, line: _landmark_row(cells, col),
-                                                        skipped, warn)
+        marks[s], rows[LANDMARK_FILES[s]] = good_rows(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
+                                                      "id", _landmark_row, skipped, warn)
     faces = []
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in sets if pid not in marks[s]]

@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "number", "point_outside"]
+__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "good_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,30 @@ def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the 
         raise InputError(f"{header} lacks the column(s) {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}"
                          f"{hint}", path, 1)
     return col, _lines(rows, len(names))
+
+
+def good_rows(path: Path, required: Sequence[str], what: str, key: str, parse: Callable, skipped: list[SkippedRow],
+              warn: Callable[[str], None], header: str = "the header", hint: str = "") -> tuple[dict, int]:
+    """``{name: parse(cells, col, line)}`` of the good rows of a CSV file (:func:`csv_rows`) by their
+    ``key`` column, and the number of rows; a bad row (``parse`` raises ValueError with the reason)
+    or a repeated name is skipped (:func:`skip_row`)."""
+    col, lines = csv_rows(path, required, what, header, hint)
+    out: dict = {}
+    first: dict[str, int] = {}
+    n = 0
+    for line, cells, error in lines:
+        n += 1
+        name = cells[col[key]].strip() if cells is not None and col[key] < len(cells) else None
+        try:
+            if cells is None or error is not None:
+                raise ValueError(error)
+            if name in first:
+                raise ValueError(f"the {key} was already given on line {first[name]}")
+            out[name] = parse(cells, col, line)
+            first[name] = line
+        except ValueError as exc:
+            skip_row(skipped, warn, path, line, name, str(exc))
+    return out, n
 
 
 def _lines(rows, width: int) -> Iterator[tuple[int, list[str] | None, str | None]]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, point_outside, skip_row
+from candidefit.evaluation.datafile import SkippedRow, good_rows, number, point_outside
 from candidefit.fit.schemes import LandmarkScheme, muct68
 
 __all__ = ["MUCT_IMAGE_SIZE", "MUCT68_MIRROR", "MUCT_CAMERAS", "MUCT_SUBSETS", "PAPER_PROTOCOL_FACES",
@@ -123,46 +123,41 @@ def default_muct_path() -> Path:
     return shared_dir() / "muct" / "muct68.csv"
 
 
-def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> tuple[np.ndarray | None, str | None]:
-    """The (68, 2) points of a row (NaN at ``0,0``), or None and the reason."""
+def _row_landmarks(cells: Sequence[str], col: dict[str, int]) -> np.ndarray:
+    """The (68, 2) points of a row (NaN at ``0,0``); ValueError with the reason."""
     try:
         values = np.array([cells[col[c]] for c in _COLUMNS], dtype=float)  # all at once; a bad cell named below
     except ValueError:
         values = np.full(len(_COLUMNS), np.nan)
     if not np.all(np.isfinite(values)):
-        try:
-            values = np.array([number(cells, col, c) for c in _COLUMNS])
-        except ValueError as exc:
-            return None, str(exc)
+        values = np.array([number(cells, col, c) for c in _COLUMNS])
     pts = values.reshape(_N_POINTS, 2)
     pts[np.all(pts == 0.0, axis=1)] = np.nan
     why = point_outside(pts, MUCT_IMAGE_SIZE)
-    return (None, why) if why else (pts, None)
+    if why:
+        raise ValueError(why)
+    return pts
 
 
-def _row_face(cells: list[str], name: str, line: int, col: dict[str, int], seen: dict[str, int],
-              scheme: LandmarkScheme, min_pairs: int) -> tuple[MuctFace | None, str | None]:
-    """``(face, None)`` of a data row, or ``(None, reason)`` when it gives no face."""
+def _row_face(cells: list[str], col: dict[str, int], line: int, scheme: LandmarkScheme, min_pairs: int) -> MuctFace:
+    """The face of a data row; ValueError with the reason when it gives none."""
+    name = cells[col["name"]].strip()
     info = parse_muct_name(name)
     if info is None:
-        return None, "the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"
-    if name in seen:
-        return None, f"the name was already given on line {seen[name]}"
-    pts, why = _row_landmarks(cells, col)
-    if pts is None:
-        return None, why
+        raise ValueError("the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)")
+    pts = _row_landmarks(cells, col)
     tok = cells[col["tag"]].strip() if "tag" in col else ""
     try:
         tag = int(tok) if tok else 0
     except ValueError:
-        return None, f"tag {tok!r} is not an integer"
+        raise ValueError(f"tag {tok!r} is not an integer") from None
     paired = np.asarray(scheme.point_indices)
     n_avail = int(np.all(np.isfinite(pts[paired]), axis=1).sum())
     if n_avail < min_pairs:
-        return None, (f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
-                      f"available, at least {min_pairs} are needed")
+        raise ValueError(f"only {n_avail} of the {paired.size} points of scheme {scheme.name!r} are "
+                         f"available, at least {min_pairs} are needed")
     pts.setflags(write=False)
-    return MuctFace(name, info, line, tag, pts), None
+    return MuctFace(name, info, line, tag, pts)
 
 
 def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
@@ -180,20 +175,11 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
-    col, rows = csv_rows(path, ("name",) + _COLUMNS, "MUCT landmark", "MUCT header",
-                         " (expected name,tag,x00,y00,…,x67,y67)")
-    faces: list[MuctFace] = []
     skipped: list[SkippedRow] = []
-    seen: dict[str, int] = {}
-    for line, cells, error in rows:
-        name = cells[col["name"]].strip() if cells is not None and col["name"] < len(cells) else None
-        face, why = (None, error) if cells is None or name is None or error else _row_face(
-            cells, name, line, col, seen, scheme, min_pairs)
-        if face is None:
-            skip_row(skipped, warn, path, line, name, str(why))
-            continue
-        seen[face.name] = line
-        faces.append(face)
+    by_name, _ = good_rows(path, ("name",) + _COLUMNS, "MUCT landmark", "name",
+                           lambda cells, col, line: _row_face(cells, col, line, scheme, min_pairs), skipped, warn,
+                           "MUCT header", " (expected name,tag,x00,y00,…,x67,y67)")
+    faces = list(by_name.values())
     if not faces:
         raise InputError("no usable face in the MUCT landmark file", path)
     _check_mirrors(faces, path, warn)
