@@ -85,7 +85,7 @@ def good_rows(path: Path, required: Sequence[str], what: str, key: str, parse: C
     or a repeated name is skipped (:func:`skip_row`)."""
     col, lines = csv_rows(path, required, what, header, hint)
     out: dict = {}
-    first: dict[str, int] = {}
+    first: dict[str | None, int] = {}
     n = 0
     for line, cells, error in lines:
         n += 1
