@@ -86,48 +86,50 @@ def _photo_table(photos: dict) -> tuple[list[str], list[list[str]]]:
     return ["image", "detector", "yaw° (.mat)", "pitch° (.mat)", "roll° (.mat)", "geodesic error°"], rows
 
 
+def _set_panels(summary: dict, **kw):
+    """A figure of one panel per landmark set: ``(figure, [(axes, set name)])``."""
+    sets = list(summary["sets"])
+    fig, axes = _plt().subplots(1, len(sets), figsize=(7 * len(sets), 4.4), squeeze=False, **kw)
+    for ax in axes[0]:
+        ax.grid(alpha=0.3)
+    return fig, list(zip(axes[0], sets, strict=True))
+
+
 def plot_aflw_geodesic(records, summary: dict, path: Path) -> Path:
     """Box plots (whiskers 5-95 %) of the geodesic error per method, one panel per landmark set."""
-    plt = _plt()
-    sets = list(summary["sets"])
-    names = list(_entries(summary["sets"][sets[0]]))
-    fig, axes = plt.subplots(1, len(sets), figsize=(7 * len(sets), 4.4), squeeze=False)
-    for ax, s in zip(axes[0], sets, strict=True):
+    names = list(_entries(next(iter(summary["sets"].values()))))
+    fig, panels = _set_panels(summary)
+    for ax, s in panels:
         data = [[r.geodesic_deg for r in records if r.landmarks == s and r.method == n and r.ok] or [np.nan]
                 for n in names]
         ax.boxplot(data, tick_labels=names, showmeans=True, whis=(5, 95), flierprops={"markersize": 2})
         ax.set_yscale("log")
         ax.set_title(f"geodesic error (°), landmarks {s}")
         ax.tick_params(axis="x", rotation=45)
-        ax.grid(alpha=0.3)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_aflw_bins(summary: dict, path: Path) -> Path:
     """Mean MAE of yaw, pitch and roll per |yaw| bin, one line per method, one panel per set."""
-    plt = _plt()
-    sets, bins = list(summary["sets"]), summary["yaw_bins"]
-    fig, axes = plt.subplots(1, len(sets), figsize=(7 * len(sets), 4.4), squeeze=False, sharey=True)
-    for ax, s in zip(axes[0], sets, strict=True):
+    bins = summary["yaw_bins"]
+    fig, panels = _set_panels(summary, sharey=True)
+    for ax, s in panels:
         for name, m in _entries(summary["sets"][s]).items():
             ys = [np.nan if m["bins"][b]["mae_deg"] is None else m["bins"][b]["mae_deg"] for b in bins]
             ax.plot(bins, ys, "o-" if name in KEY_METHODS else ".--", lw=2 if name in KEY_METHODS else 0.8,
                     label=name)
         ax.set_title(f"mean MAE (°) per |yaw| bin, landmarks {s}")
         ax.set_xlabel("|yaw| of the ground truth (°)")
-        ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=7, ncol=2)
+    panels[-1][0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
     """Signed pitch error against the true yaw of :data:`KEY_METHODS`, one panel per set."""
-    plt = _plt()
-    sets = list(summary["sets"])
-    fig, axes = plt.subplots(1, len(sets), figsize=(7 * len(sets), 4.4), squeeze=False, sharey=True)
-    for ax, s in zip(axes[0], sets, strict=True):
+    fig, panels = _set_panels(summary, sharey=True)
+    for ax, s in panels:
         for name in KEY_METHODS:
             recs = [r for r in records if r.landmarks == s and r.method == name and r.ok]
             err = angle_error_deg([r.pitch for r in recs], [r.pitch_gt for r in recs])
@@ -136,8 +138,7 @@ def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
         ax.set_ylim(-45, 45)
         ax.set_title(f"pitch error (°, estimate − truth), landmarks {s}")
         ax.set_xlabel("yaw of the ground truth (°)")
-        ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=8, markerscale=3)
+    panels[-1][0].legend(fontsize=8, markerscale=3)
     fig.tight_layout()
     return _save(fig, path)
 

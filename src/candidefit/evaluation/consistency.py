@@ -227,18 +227,13 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
             S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
     subj = np.array([r.subject for r in rows])
     units = {}
-    iccs: list[float] = []
-    ratios: list[float] = []
     for j, name in enumerate(shape_names):
         icc, ratio = intraclass_correlation(S[:, j], subj)
-        if icc is None or ratio is None:  # (None together: fewer than two subjects)
-            continue
-        units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
-        iccs.append(icc)
-        ratios.append(ratio)
-    return {"icc_mean": float(np.mean(iccs)) if iccs else None,
-            "within_over_between_median": float(np.median(ratios)) if ratios else None,
-            "units": units, "subjects": int(np.unique(subj).size)}
+        if icc is not None and ratio is not None:  # (None together: fewer than two subjects)
+            units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
+    return {"icc_mean": float(np.mean([u["icc"] for u in units.values()])) if units else None,
+            "within_over_between_median": float(np.median([u["within_over_between"] for u in units.values()]))
+            if units else None, "units": units, "subjects": int(np.unique(subj).size)}
 
 
 # --- Rig ------------------------------------------------------------------------------------------

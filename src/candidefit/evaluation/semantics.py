@@ -237,6 +237,12 @@ def _unit_rows(model: CandideModel, units: np.ndarray, corr: list[dict], reporte
     return out
 
 
+def _reported(model: CandideModel, results: Sequence[FitResult]) -> list[str]:
+    """The short ids of the action units any of ``results`` estimated, in the model's order."""
+    return [model.animation_unit_ids[j] for j in sorted(set().union(*(r.parameters.estimated_animation
+                                                                       for r in results)))]
+
+
 def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
     out = np.full_like(v, np.nan)
     for g in np.unique(groups):
@@ -293,9 +299,8 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
     for key, untied in (("fitted", True), ("reported", False)):
         results = _muct_fits(model, chosen, scheme, untied, progress, experiment)
         corr = [correlates(face_points(f.landmarks, f.scheme(scheme), r)) for f, r in zip(chosen, results, strict=True)]
-        est = sorted(set().union(*(r.parameters.estimated_animation for r in results)))
-        out[key] = _unit_rows(model, np.array([r.parameters.a for r in results]), corr,
-                              [model.animation_unit_ids[j] for j in est], subjects)
+        out[key] = _unit_rows(model, np.array([r.parameters.a for r in results]), corr, _reported(model, results),
+                              subjects)
         out[key + "_fit"] = _fit_figures(results)
     return out
 
@@ -383,8 +388,7 @@ def clip_semantics(rows: list, model: CandideModel, scheme_name: str) -> dict:
                 "why": "no face in any frame: every correlate left out"}
     corr = [correlates(face_points(lm, scheme, r)) for lm, r in found]
     units = np.array([r.parameters.a for _, r in found])
-    est = sorted(set().union(*(r.parameters.estimated_animation for _, r in found)))
-    reported = [model.animation_unit_ids[j] for j in est]
+    reported = _reported(model, [r for _, r in found])
     gap = np.array([c.get("lid_gap", math.nan) for c in corr])
     closed = units[:, model.animation_unit_ids.index("AUV6")]
     return {"frames": len(rows), "with_face": len(found), "scheme": scheme_name,
