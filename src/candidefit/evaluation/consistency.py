@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
-           "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency", "mirror_consistency"]
+           "unmirrored_shapes", "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency",
+           "mirror_consistency"]
 
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
 
@@ -159,6 +160,14 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
     return out[0], out[1]
 
 
+def unmirrored_shapes(shapes, mirrored, mirror: UnitMirror) -> np.ndarray:
+    """The shape parameters (F, K) with the rows of ``mirrored`` faces mirrored back."""
+    S = np.array(shapes, dtype=float)
+    flip = np.asarray(mirrored, dtype=bool)
+    S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
+    return S
+
+
 # --- Per-fit parameters ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -222,9 +231,7 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
         return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
     S = np.array([r.shape for r in rows], dtype=float)
     if mirror is not None:
-        flip = np.array([r.mirrored for r in rows])
-        if flip.any():
-            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
+        S = unmirrored_shapes(S, [r.mirrored for r in rows], mirror)
     subj = np.array([r.subject for r in rows])
     units = {}
     for j, name in enumerate(shape_names):

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import whole_number
+from candidefit.evaluation.consistency import mirror_unit_pairs, unmirrored_shapes
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
@@ -119,22 +120,11 @@ def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
     return float(np.mean(between[ok] / total[ok])) if ok.any() else float("nan")
 
 
-def _unmirrored_shapes(shapes: np.ndarray, mirrored: Sequence[bool], names: Sequence[str]) -> np.ndarray:
-    """Shape parameters of mirrored faces mapped back: of CANDIDE-3's shape units only
-    "Eyes vertical difference" changes under a mirror (its sign)."""
-    S = np.array(shapes, dtype=float)
-    flip = np.asarray(mirrored, dtype=bool)
-    for j, n in enumerate(names):
-        if n == "Eyes vertical difference":
-            S[flip, j] *= -1.0
-    return S
-
-
 # --- Running --------------------------------------------------------------------------------------
 
 class _StudyWorker:
     """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
-    Fitters, the two schemes and the three sets of faces."""
+    Fitters, the two schemes, the three sets of faces and the model's mirror of the units."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
         from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
@@ -150,6 +140,7 @@ class _StudyWorker:
         self.ibug = get_scheme("ibug68", model)
         self.synthetic = SyntheticGenerator(model, self.ibug, SyntheticConfig()).faces(face_seeds(seed, trials))
         self.fitters = Fitters(model)
+        self.mirror = mirror_unit_pairs(model)
 
     def fit_muct(self, face, kw):
         """The fit of one MUCT face with the options ``kw``, as the MUCT evaluation fits it: the
@@ -175,8 +166,7 @@ def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
         smse.append(r.diagnostics.mse_px2)
         sflip.append(r.diagnostics.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
-    shapes = _unmirrored_shapes(np.array([r.parameters.s for r in cams]), [f.info.mirrored for f in d.cameras],
-                                model.shape_unit_names)
+    shapes = unmirrored_shapes([r.parameters.s for r in cams], [f.info.mirrored for f in d.cameras], d.mirror)
     subjects = [f.info.subject for f in d.cameras]
     return {**asdict(config), "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
             "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
