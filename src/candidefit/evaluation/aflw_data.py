@@ -42,9 +42,8 @@ POSE_FILE = "pose_gt.csv"
 _N_POINTS = 68
 _COORDS = tuple(f"{a}{k}" for k in range(_N_POINTS) for a in ("x", "y"))
 _POSE_COLUMNS = ("id", "index", "yaw_deg", "pitch_deg", "roll_deg", "source", "in_eval_range_99")
-#: How far (times the image's width and height) beyond the image a landmark may lie before its row
-#: is skipped: ``pt3d_68``'s model points of a face at the crop's edge lie outside it (in the shared
-#: data up to 107 px of 450, the re-annotated set up to 68 px).
+#: How far (times the image's width and height) beyond the image a landmark may lie before its row is
+#: skipped (``pt3d_68``'s model points of a face at the crop's edge lie outside it).
 _OUTSIDE_MARGIN = 1.0
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 _FLIP_YZ.setflags(write=False)
@@ -78,10 +77,8 @@ def aflw_angles(R) -> tuple[float, float, float]:
 def aflw_rotation_from_camera(R_cam) -> np.ndarray:
     """AFLW's rotation of a camera rotation ``R_cam`` (model to OpenCV camera coordinates: x right,
     y down, z away from the camera), the model frame x to the viewer's right on a frontal face, y up,
-    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``.
-
-    The one frame change of the evaluation: candidefit's head pose (``FitResult.pose.camera.R``), OpenCV's
-    ``solvePnP`` and eos (through :func:`camera_rotation_from_opengl`) all pass through it."""
+    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``; every estimate
+    (candidefit's, solvePnP's, eos's through :func:`camera_rotation_from_opengl`) passes through it."""
     return _FLIP_YZ @ np.asarray(R_cam, float)
 
 

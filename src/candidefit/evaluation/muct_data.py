@@ -29,12 +29,8 @@ MUCT_SUBSETS = ("all", "frontal")
 #: Number of frontal faces in the paper's experiment.
 PAPER_PROTOCOL_FACES = 104
 
-#: Mirror partner of each of the 68 MUCT points: the point that point ``k`` becomes when the
-#: image is flipped left-right (outline 0-14 reversed, the brows 15-20 <-> 21-26, the eyes
-#: 27-31 <-> 32-36, nose 37-45 reversed and the nostrils 46 <-> 47, outer lip 48-54 and 55-59
-#: reversed, inner lip 60 <-> 62, 63 <-> 65; 7, 41, 51, 57, 61, 64, 66, 67 on the midline map to
-#: themselves). Checked against the file: each ``ir`` row is the mirror of its ``i`` row
-#: (tests/test_muct.py).
+#: Mirror partner of each of the 68 MUCT points: the point that point ``k`` becomes when the image is
+#: flipped left-right (midline points map to themselves; tests/test_muct.py checks it on the ``ir`` rows).
 MUCT68_MIRROR: tuple[int, ...] = (tuple(range(14, -1, -1)) + tuple(range(21, 27)) + tuple(range(15, 21))
                                   + tuple(range(32, 37)) + tuple(range(27, 32)) + tuple(range(45, 36, -1)) + (47, 46)
                                   + tuple(range(54, 47, -1)) + tuple(range(59, 54, -1))

@@ -40,9 +40,8 @@ SHAPE_RIDGE: tuple[tuple[str, float, float | None, float], ...] = (
     ("normals-hinge", 4.5, 10.0, 1500.0), ("normals-hinge", 4.5, 10.0, 3000.0),
     ("normals", 5.0, None, 1000.0),
 )
-#: A shape-ridge setting for a closer 2D fit with the shape held steadier; not the default: it
-#: misses the MUCT targets on the current table, folds a MediaPipe-478 photo fit and makes
-#: tracked poses less steady (docs/research/priors.md). ``options`` and ``experiment`` of a Fitter.
+#: A shape-ridge setting (``options`` and ``experiment`` of a Fitter) for a closer 2D fit with the shape
+#: held steadier; not the default (docs/research/priors.md says why).
 SHAPE_RIDGE_SETTING = {"options": {"prior": "normals-hinge", "lambda_t": 4.5},
                        "experiment": Experiment(lambda_s=1500.0, hinge_weight=10.0, untied_units=True)}
 #: The reference methods, without a prior.
