@@ -110,8 +110,6 @@ class EvaluationConfig:
             return self._validated_muct()
         whole_number(self.trials, "trials")
         whole_number(self.seed, "seed", least=0)
-        if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
-            raise InputError(f"noise_px must be a finite number of pixels >= 0, got {self.noise_px}", param="noise_px")
         if self.landmarks not in ("ibug68", "all"):
             raise InputError(f"landmarks must be ibug68 or all, got {self.landmarks!r}", param="landmarks")
         if self.data == "real" and self.landmarks != "ibug68":
@@ -130,20 +128,19 @@ class EvaluationConfig:
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:
-        """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
-        for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
+        """λ_t, the noise, λ_c and the sweeps' values: one InputError naming the first bad one."""
+        from candidefit.fit.subsets import check_lambda_c
+
+        for name, v in [("lambda_t", self.lambda_t), ("noise_px", self.noise_px)] + [
+                (sweep, x) for sweep in ("lambda_t_sweep", "noise_sweep") for x in getattr(self, sweep)]:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
-        from candidefit.fit.subsets import check_lambda_c
 
         for name, v in (("lambda_c", self.lambda_c),) + tuple(("lambda_c_sweep", x) for x in self.lambda_c_sweep):
             try:
                 check_lambda_c(v)  # the one check of λ_c, in (0, 1] as for fit and subsets
             except InputError as exc:
                 raise InputError(exc.message.replace("lambda_c", name, 1), param=name) from None
-        for v in self.noise_sweep:
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
