@@ -291,14 +291,6 @@ def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landm
             "neutral_vertex_mse": vertex_mse(model.vertices[used], face.v_true[used])}
 
 
-def _record_from_result(base: dict, res, elapsed: float, extra: dict) -> FitRecord:
-    g, p = res.diagnostics, res.parameters
-    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
-                     estimated_animation_units=len(p.estimated_animation), estimated_shape_units=len(p.estimated_shape),
-                     shape_subsets=len(p.shape_subsets), animation_subsets=len(p.animation_subsets),
-                     time_ms=1000.0 * elapsed, iterations=int(g.iterations), converged=bool(g.converged), **extra)
-
-
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
                   index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
     """Run every configuration on one face (a :class:`~candidefit.evaluation.synthetic.SyntheticFace` or a
@@ -323,7 +315,12 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
             extra = _params_of(res) if with_params else {}
             if synthetic:
                 extra.update(_truth_metrics(res, face, model, scheme, landmarks))
-            rec = _record_from_result(base, res, elapsed, extra)
+            g, p = res.diagnostics, res.parameters
+            rec = FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
+                            estimated_animation_units=len(p.estimated_animation),
+                            estimated_shape_units=len(p.estimated_shape), shape_subsets=len(p.shape_subsets),
+                            animation_subsets=len(p.animation_subsets), time_ms=1000.0 * elapsed,
+                            iterations=int(g.iterations), converged=bool(g.converged), **extra)
         except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
             rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
