@@ -476,29 +476,26 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
                             ("faces folded per camera (fraction / mean e_flip)",
                              lambda s: f"{_pct(s['e_flip_trial_fraction'])} / {_fmt(s['e_flip_mean'])}")):
             out[title] = (heads, [[v] + [cell(cams[c]["variants"][v]) for c in cams] for v in summary["variants"]])
-    tg = summary.get("targets") or {}
-    if tg:
-        rows = []
-        def show(k, x):
-            if isinstance(x, dict):
-                return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
-            if isinstance(x, str) or x is None:
-                return "–" if x is None else x
-            if k.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
-                return f"{100 * x:.2f}%"
-            if k.startswith("time"):
-                return f"{x:.0f} s"
-            return _fmt(x)
-
-        for k, t in tg.items():
-            rows.append([k, show(k, t["value"]), show(k, t["bound"]),
-                         "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
-        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
+    if tg := summary.get("targets"):
+        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], [
+            [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
+             "–" if t["met"] is None else ("met" if t["met"] else "MISSED")] for k, t in tg.items()])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
         from candidefit.evaluation.identity import identity_tables
 
         out.update(identity_tables(it))
     return out
+
+
+def _target_cell(key: str, x) -> str:
+    """A value or bound of the MUCT target ``key`` as its table shows it."""
+    if isinstance(x, dict):
+        return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
+    if isinstance(x, str) or x is None:
+        return "–" if x is None else x
+    if key.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
+        return f"{100 * x:.2f}%"
+    return f"{x:.0f} s" if key.startswith("time") else _fmt(x)
 
 
 def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
