@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
-from candidefit.evaluation.datafile import SkippedRow, csv_rows, number, point_outside, skip_row
+from candidefit.evaluation.datafile import SkippedRow, good_rows, number, point_outside, skip_row
 
 __all__ = [
     "AFLW_SETS",
@@ -42,9 +42,8 @@ POSE_FILE = "pose_gt.csv"
 _N_POINTS = 68
 _COORDS = tuple(f"{a}{k}" for k in range(_N_POINTS) for a in ("x", "y"))
 _POSE_COLUMNS = ("id", "index", "yaw_deg", "pitch_deg", "roll_deg", "source", "in_eval_range_99")
-#: How far (times the image's width and height) beyond the image a landmark may lie before its row
-#: is skipped: ``pt3d_68``'s model points of a face at the crop's edge lie outside it (in the shared
-#: data up to 107 px of 450, the re-annotated set up to 68 px).
+#: How far (times the image's width and height) beyond the image a landmark may lie before its row is
+#: skipped (``pt3d_68``'s model points of a face at the crop's edge lie outside it).
 _OUTSIDE_MARGIN = 1.0
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0])
 _FLIP_YZ.setflags(write=False)
@@ -78,10 +77,8 @@ def aflw_angles(R) -> tuple[float, float, float]:
 def aflw_rotation_from_camera(R_cam) -> np.ndarray:
     """AFLW's rotation of a camera rotation ``R_cam`` (model to OpenCV camera coordinates: x right,
     y down, z away from the camera), the model frame x to the viewer's right on a frontal face, y up,
-    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``.
-
-    The one frame change of the evaluation: candidefit's head pose (``FitResult.pose.camera.R``), OpenCV's
-    ``solvePnP`` and eos (through :func:`camera_rotation_from_opengl`) all pass through it."""
+    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``; every estimate
+    (candidefit's, solvePnP's, eos's through :func:`camera_rotation_from_opengl`) passes through it."""
     return _FLIP_YZ @ np.asarray(R_cam, float)
 
 
@@ -168,35 +165,15 @@ def _pose_row(cells, col, line) -> AflwPose:
                     line)
 
 
-def _landmark_row(cells, col) -> tuple[np.ndarray, tuple[int, int]]:
+def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int]]:
     w, h = number(cells, col, "width"), number(cells, col, "height")
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
     pts = np.array([number(cells, col, c) for c in _COORDS]).reshape(_N_POINTS, 2) - 1.0  # 1-based
-    why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN)
+    why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN, one_based=True)
     if why:
         raise ValueError(why)
     return pts, (int(w), int(h))
-
-
-def _read_table(path: Path, required, what: str, parse, skipped: list, warn) -> tuple[dict, int]:
-    """``{id: parse(cells, col, line)}`` of a file's good rows (a bad or repeated row: skipped,
-    one warning line) and the number of rows."""
-    col, lines = csv_rows(path, required, what)
-    out: dict = {}
-    n = 0
-    for line, cells, error in lines:
-        n += 1
-        name = cells[col["id"]].strip() if cells is not None and col["id"] < len(cells) else None
-        try:
-            if cells is None or error is not None:
-                raise ValueError(error)
-            if name in out:
-                raise ValueError("the id was already given")
-            out[name] = parse(cells, col, line)
-        except ValueError as exc:
-            skip_row(skipped, warn, path, line, name, str(exc))
-    return out, n
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
@@ -210,14 +187,13 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
     if not folder.is_dir():
         raise InputError("aflw: not a directory", folder, param="aflw")
     skipped: list[SkippedRow] = []
-    poses, n_pose = _read_table(folder / POSE_FILE, _POSE_COLUMNS, "AFLW pose", _pose_row, skipped, warn)
+    poses, n_pose = good_rows(folder / POSE_FILE, _POSE_COLUMNS, "AFLW pose", "id", _pose_row, skipped, warn)
     rows = {POSE_FILE: n_pose}
     marks = {}
     for s in sets:
         path = folder / LANDMARK_FILES[s]
-        marks[s], rows[LANDMARK_FILES[s]] = _read_table(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
-                                                        lambda cells, col, line: _landmark_row(cells, col),
-                                                        skipped, warn)
+        marks[s], rows[LANDMARK_FILES[s]] = good_rows(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
+                                                      "id", _landmark_row, skipped, warn)
     faces = []
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in sets if pid not in marks[s]]

@@ -10,21 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["head_pose", "UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
-           "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency", "mirror_consistency"]
+__all__ = ["UnitMirror", "FitParams", "vertex_mirror_map", "mirror_unit_pairs", "mirror_parameters",
+           "unmirrored_shapes", "side_key", "intraclass_correlation", "identity_consistency", "rig_consistency",
+           "mirror_consistency"]
 
 _FLIP_X = np.array([-1.0, 1.0, 1.0])
-
-
-# --- Head pose of a fit ---------------------------------------------------------------------------
-
-def head_pose(result) -> tuple[float, float, float]:
-    """``(yaw, pitch, roll)`` in degrees of ``result.pose`` (computed where the fit made the
-    result, :mod:`candidefit.geometry.head_pose`), NaN when the fit has no pose."""
-    pose = result.pose
-    if pose is None:
-        return (float("nan"),) * 3
-    return pose.yaw, pose.pitch, pose.roll
 
 
 # --- The model's left/right structure -------------------------------------------------------------
@@ -170,6 +160,14 @@ def mirror_parameters(shape, animation, mirror: UnitMirror) -> tuple[np.ndarray,
     return out[0], out[1]
 
 
+def unmirrored_shapes(shapes, mirrored, mirror: UnitMirror) -> np.ndarray:
+    """The shape parameters (F, K) with the rows of ``mirrored`` faces mirrored back."""
+    S = np.array(shapes, dtype=float)
+    flip = np.asarray(mirrored, dtype=bool)
+    S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
+    return S
+
+
 # --- Per-fit parameters ---------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -233,23 +231,16 @@ def identity_consistency(rows: Sequence[FitParams], shape_names: Sequence[str],
         return {"icc_mean": None, "within_over_between_median": None, "units": {}, "subjects": 0}
     S = np.array([r.shape for r in rows], dtype=float)
     if mirror is not None:
-        flip = np.array([r.mirrored for r in rows])
-        if flip.any():
-            S[flip] = mirror_parameters(S[flip], np.zeros((int(flip.sum()), len(mirror.animation_partner))), mirror)[0]
+        S = unmirrored_shapes(S, [r.mirrored for r in rows], mirror)
     subj = np.array([r.subject for r in rows])
     units = {}
-    iccs: list[float] = []
-    ratios: list[float] = []
     for j, name in enumerate(shape_names):
         icc, ratio = intraclass_correlation(S[:, j], subj)
-        if icc is None or ratio is None:  # (None together: fewer than two subjects)
-            continue
-        units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
-        iccs.append(icc)
-        ratios.append(ratio)
-    return {"icc_mean": float(np.mean(iccs)) if iccs else None,
-            "within_over_between_median": float(np.median(ratios)) if ratios else None,
-            "units": units, "subjects": int(np.unique(subj).size)}
+        if icc is not None and ratio is not None:  # (None together: fewer than two subjects)
+            units[name] = {"icc": icc, "within_over_between": ratio, "faces": int(np.isfinite(S[:, j]).sum())}
+    return {"icc_mean": float(np.mean([u["icc"] for u in units.values()])) if units else None,
+            "within_over_between_median": float(np.median([u["within_over_between"] for u in units.values()]))
+            if units else None, "units": units, "subjects": int(np.unique(subj).size)}
 
 
 # --- Rig ------------------------------------------------------------------------------------------
@@ -304,10 +295,8 @@ def mirror_consistency(rows: Sequence[FitParams], mirror: UnitMirror, d_shape=No
     yaw = np.array([abs(a.yaw + b.yaw) for a, b in both])
     roll = np.array([abs(a.roll + b.roll) for a, b in both])
     pitch = np.array([abs(a.pitch - b.pitch) for a, b in both])
-    S0 = np.array([a.shape for a, _ in both], float)
-    A0 = np.array([a.animation for a, _ in both], float)
-    S1 = np.array([b.shape for _, b in both], float)
-    A1 = np.array([b.animation for _, b in both], float)
+    S0, A0, S1, A1 = (np.array([getattr(pair[k], name) for pair in both], float)
+                      for k in (0, 1) for name in ("shape", "animation"))
     Sm, Am = mirror_parameters(S0, A0, mirror)
     ds = np.ones(S0.shape[1]) if d_shape is None else np.asarray(d_shape, float)
     da = np.ones(A0.shape[1]) if d_animation is None else np.asarray(d_animation, float)

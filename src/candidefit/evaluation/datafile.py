@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "number", "point_outside"]
+__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "good_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,30 @@ def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the 
     return col, _lines(rows, len(names))
 
 
+def good_rows(path: Path, required: Sequence[str], what: str, key: str, parse: Callable, skipped: list[SkippedRow],
+              warn: Callable[[str], None], header: str = "the header", hint: str = "") -> tuple[dict, int]:
+    """``{name: parse(cells, col, line)}`` of the good rows of a CSV file (:func:`csv_rows`) by their
+    ``key`` column, and the number of rows; a bad row (``parse`` raises ValueError with the reason)
+    or a repeated name is skipped (:func:`skip_row`)."""
+    col, lines = csv_rows(path, required, what, header, hint)
+    out: dict = {}
+    first: dict[str | None, int] = {}
+    n = 0
+    for line, cells, error in lines:
+        n += 1
+        name = cells[col[key]].strip() if cells is not None and col[key] < len(cells) else None
+        try:
+            if cells is None or error is not None:
+                raise ValueError(error)
+            if name in first:
+                raise ValueError(f"the {key} was already given on line {first[name]}")
+            out[name] = parse(cells, col, line)
+            first[name] = line
+        except ValueError as exc:
+            skip_row(skipped, warn, path, line, name, str(exc))
+    return out, n
+
+
 def _lines(rows, width: int) -> Iterator[tuple[int, list[str] | None, str | None]]:
     while True:
         try:
@@ -103,15 +127,22 @@ def number(cells: Sequence[str], col: dict[str, int], name: str) -> float:
     return x
 
 
-def point_outside(points: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> str | None:
+def point_outside(points: np.ndarray, size: tuple[int, int], margin: float = 0.0,
+                  one_based: bool = False) -> str | None:
     """Why a row's (N, 2) ``points`` (0-based pixel centres, NaN: missing) give no face: the first
     point outside the ``w x h`` image (widened on every side by ``margin`` times its width and
-    height), None when every point lies inside."""
+    height), shown as the file gives it (``one_based``: the file's coordinates are 1-based), None
+    when every point lies inside.
+
+    >>> point_outside(np.array([[10.0, 20.0], [4999.0, 5.0]]), (450, 450), one_based=True)
+    'point 1 (5000, 6) lies outside the 450 x 450 image'
+    """
     w, h = size
     extent = np.array([w, h], dtype=float)
     pts = np.asarray(points, dtype=float)
     bad = np.flatnonzero(np.any((pts < -0.5 - margin * extent) | (pts > (1.0 + margin) * extent - 0.5), axis=1))
     if bad.size:
         k = int(bad[0])
-        return f"point {k} ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {w} x {h} image"
+        x, y = pts[k] + float(one_based)
+        return f"point {k} ({x:g}, {y:g}) lies outside the {w} x {h} image"
     return None

@@ -98,14 +98,10 @@ def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> d
     """The 104-face table: ours (mean MSE, mean e_flip, AU/SU per variant) beside the paper's."""
     recs = [r for r in records if r.face_name in protocol]
     block = _block(recs, variants)
-    table = {}
-    for v, s in block["variants"].items():
-        table[v] = {"mse_px2": s["mse_px2"], "mse_px2_median": s["mse_px2_median"],
-                    "e_flip_mean": s["e_flip_mean"], "e_flip_trial_fraction": s["e_flip_trial_fraction"],
-                    "estimated_animation_units": s["estimated_animation_units"],
-                    "estimated_shape_units": s["estimated_shape_units"], "failed": s["failed"],
-                    "paper_mse_px2": PAPER_MUCT["mse_px2"].get(v),
-                    "paper_e_flip_mean": PAPER_MUCT["e_flip_mean"].get(v)}
+    keys = ("mse_px2", "mse_px2_median", "e_flip_mean", "e_flip_trial_fraction", "estimated_animation_units",
+            "estimated_shape_units", "failed")
+    table = {v: {**{k: s[k] for k in keys}, "paper_mse_px2": PAPER_MUCT["mse_px2"].get(v),
+                 "paper_e_flip_mean": PAPER_MUCT["e_flip_mean"].get(v)} for v, s in block["variants"].items()}
     out = {"faces": block["faces"], "face_names": sorted({r.face_name for r in recs}), "selection": (
         f"the first {PAPER_PROTOCOL_FACES} subjects by number with a camera-a, not mirrored face with all "
         "68 points available; of each, the face of its first session letter"),
@@ -152,11 +148,9 @@ def muct_targets(summary: dict, records) -> dict:
     frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
     target("mse_below_a6_wp_faces", frac, "mse_below_a6_wp_faces")
     icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
-    met = (icc[DEFAULT_VARIANT] is not None and all(icc[k] is not None and icc[DEFAULT_VARIANT] > icc[k]
-                                                    for k in ("A6-WP", "DLT")))
-    out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT",
-                                               "met": None if icc[DEFAULT_VARIANT] is None or icc["A6-WP"] is None
-                                               or icc["DLT"] is None else met}
+    known = all(x is not None for x in icc.values())
+    out["identity_icc_above_a6_wp_and_dlt"] = {"value": icc, "bound": "greater than A6-WP and DLT", "met": bool(
+        icc[DEFAULT_VARIANT] > icc["A6-WP"] and icc[DEFAULT_VARIANT] > icc["DLT"]) if known else None}
     target("mirror_yaw_deg_median", v.get("mirror_yaw_deg_median"), "mirror_yaw_deg_median", at_most=True)
     full = summary["faces"] >= 5000 and len(summary["variants"]) >= 9 and summary["jobs"] == 2
     t = summary.get("wall_time_s")

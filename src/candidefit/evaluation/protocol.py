@@ -110,8 +110,6 @@ class EvaluationConfig:
             return self._validated_muct()
         whole_number(self.trials, "trials")
         whole_number(self.seed, "seed", least=0)
-        if not (math.isfinite(self.noise_px) and self.noise_px >= 0):
-            raise InputError(f"noise_px must be a finite number of pixels >= 0, got {self.noise_px}", param="noise_px")
         if self.landmarks not in ("ibug68", "all"):
             raise InputError(f"landmarks must be ibug68 or all, got {self.landmarks!r}", param="landmarks")
         if self.data == "real" and self.landmarks != "ibug68":
@@ -130,20 +128,19 @@ class EvaluationConfig:
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:
-        """λ_t, λ_c and the sweeps' values: one InputError naming the first bad one."""
-        for name, v in (("lambda_t", self.lambda_t),) + tuple(("lambda_t_sweep", x) for x in self.lambda_t_sweep):
+        """λ_t, the noise, λ_c and the sweeps' values: one InputError naming the first bad one."""
+        from candidefit.fit.subsets import check_lambda_c
+
+        for name, v in [("lambda_t", self.lambda_t), ("noise_px", self.noise_px)] + [
+                (sweep, x) for sweep in ("lambda_t_sweep", "noise_sweep") for x in getattr(self, sweep)]:
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}", param=name)
-        from candidefit.fit.subsets import check_lambda_c
 
         for name, v in (("lambda_c", self.lambda_c),) + tuple(("lambda_c_sweep", x) for x in self.lambda_c_sweep):
             try:
                 check_lambda_c(v)  # the one check of λ_c, in (0, 1] as for fit and subsets
             except InputError as exc:
                 raise InputError(exc.message.replace("lambda_c", name, 1), param=name) from None
-        for v in self.noise_sweep:
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"noise_sweep levels must be >= 0 pixels, got {v}", param="noise_sweep")
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
@@ -168,10 +165,10 @@ class EvaluationConfig:
     def to_dict(self) -> dict:
         from candidefit.util.jsonable import to_jsonable
 
-        d = to_jsonable({k: v for k, v in asdict(self).items() if k != "synthetic"})
-        for k in ("images", "muct"):
-            d[k] = None if d[k] is None else str(d[k])
-        d["synthetic"] = self.synthetic.to_dict() if self.data == "synthetic" else None
+        d = to_jsonable(asdict(self))  # tuples as lists, the synthetic ranges as a dict
+        d.update({k: None if d[k] is None else str(d[k]) for k in ("images", "muct")})
+        synthetic = d.pop("synthetic")  # last, as the reports have it
+        d["synthetic"] = synthetic if self.data == "synthetic" else None
         return d
 
 
@@ -264,10 +261,9 @@ class FitRecord:
 
 
 def _params_of(res) -> dict:
-    """Pose (degrees) and parameters of a fit, NaN for the units it did not estimate."""
-    from candidefit.evaluation.consistency import head_pose
-
-    yaw, pitch, roll = head_pose(res)
+    """Pose (degrees; NaN without one) and parameters of a fit, NaN for the units it did not estimate."""
+    pose = res.pose
+    yaw, pitch, roll = (math.nan,) * 3 if pose is None else (pose.yaw, pose.pitch, pose.roll)
     p = res.parameters
     shape = np.full(p.s.size, np.nan)
     shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
@@ -295,14 +291,6 @@ def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landm
             "neutral_vertex_mse": vertex_mse(model.vertices[used], face.v_true[used])}
 
 
-def _record_from_result(base: dict, res, elapsed: float, extra: dict) -> FitRecord:
-    g, p = res.diagnostics, res.parameters
-    return FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
-                     estimated_animation_units=len(p.estimated_animation), estimated_shape_units=len(p.estimated_shape),
-                     shape_subsets=len(p.shape_subsets), animation_subsets=len(p.animation_subsets),
-                     time_ms=1000.0 * elapsed, iterations=int(g.iterations), converged=bool(g.converged), **extra)
-
-
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
                   index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
     """Run every configuration on one face (a :class:`~candidefit.evaluation.synthetic.SyntheticFace` or a
@@ -327,7 +315,12 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
             extra = _params_of(res) if with_params else {}
             if synthetic:
                 extra.update(_truth_metrics(res, face, model, scheme, landmarks))
-            rec = _record_from_result(base, res, elapsed, extra)
+            g, p = res.diagnostics, res.parameters
+            rec = FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
+                            estimated_animation_units=len(p.estimated_animation),
+                            estimated_shape_units=len(p.estimated_shape), shape_subsets=len(p.shape_subsets),
+                            animation_subsets=len(p.animation_subsets), time_ms=1000.0 * elapsed,
+                            iterations=int(g.iterations), converged=bool(g.converged), **extra)
         except Exception as exc:  # noqa: BLE001 - every failure is counted, never dropped
             msg = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
             rec = FitRecord(**base, ok=False, error=msg, time_ms=1000.0 * (time.perf_counter() - t0))
@@ -515,11 +508,12 @@ class EvaluationResult:
 
 
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
-                   progress: Callable[[int, int], None] | None = None, detector="auto",
+                   progress: Callable[..., None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment (``progress(done, total)`` after each face; ``detector``: the ``dlib``
-    group's, "auto": dlib's; ``warn`` also receives each warning line, which are in
-    ``summary["warnings"]`` either way)."""
+    """Run the experiment (``progress(done, total)`` after each face, on MUCT then
+    ``progress(done, total, "identity transfer")`` after each shot of the identity transfer;
+    ``detector``: the ``dlib`` group's, "auto": dlib's; ``warn`` also receives each warning line,
+    which are in ``summary["warnings"]`` either way)."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -551,7 +545,8 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
         from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
-        summary["identity_transfer"] = muct_identity(config, model)  # issue 23
+        identity_progress = None if progress is None else (lambda d, t: progress(d, t, "identity transfer"))
+        summary["identity_transfer"] = muct_identity(config, model, identity_progress)  # issue 23
     else:
         summary = summarise(records, config, model)
     summary["warnings"] = warnings_

@@ -141,6 +141,19 @@ def _groups(summary: dict) -> list:
     return groups if groups else [None]
 
 
+def _mse_eflip_boxes(plt, per: dict, figsize, note: str, **boxplot):
+    """A figure of two box plots, MSE (log) and ``E_flip``, of the successful records of each
+    label of ``per`` (label -> records)."""
+    fig, axes = plt.subplots(1, 2, figsize=figsize)
+    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
+        data = [[getattr(r, key) for r in recs if r.ok] or [np.nan] for recs in per.values()]
+        ax.boxplot(data, tick_labels=list(per), showmeans=True, **boxplot)
+        ax.set_title(title + note)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    return fig, axes
+
+
 def plot_boxplots(records, summary: dict, path: Path) -> Path:
     """MSE and ``E_flip`` box plots per variant (the paper's Fig. 4), one box per group of real
     faces; failed fits are left out of the boxes and counted in the labels."""
@@ -148,26 +161,20 @@ def plot_boxplots(records, summary: dict, path: Path) -> Path:
     main = _main_records(records, summary)
     groups = _groups(summary)
     per = {(v, g): [r for r in recs if g is None or r.group == g] for v, recs in main.items() for g in groups}
-    names = list(per)
-    fig, axes = plt.subplots(1, 2, figsize=(12 if len(groups) == 1 else 16, 4.2))
     labels = [v + ("" if g is None else f" [{g}]")
               + (f"\n({sum(not r.ok for r in per[v, g])} failed)" if any(not r.ok for r in per[v, g]) else "")
-              for v, g in names]
-    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
-        data = [[getattr(r, key) for r in per[v] if r.ok] or [np.nan] for v in names]
-        ax.boxplot(data, tick_labels=labels, showmeans=True)
-        ax.set_title(title)
+              for v, g in per]
+    fig, axes = _mse_eflip_boxes(plt, dict(zip(labels, per.values(), strict=True)),
+                                 (12 if len(groups) == 1 else 16, 4.2), "")
+    for ax in axes:
         if len(groups) == 1:
             ax.tick_params(axis="x", rotation=45)
         else:
             plt.setp(ax.get_xticklabels(), rotation=60, ha="right", rotation_mode="anchor", fontsize=8)
-        if key == "mse_px2":
-            ax.set_yscale("log")
-            floor = next(iter(summary["variants"].values())).get("noise_floor")
-            if floor:
-                ax.axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
-                ax.legend()
-        ax.grid(alpha=0.3)
+    floor = next(iter(summary["variants"].values())).get("noise_floor")
+    if floor:
+        axes[0].axhline(floor, color="grey", ls="--", lw=1, label="noise floor")
+        axes[0].legend()
     fig.suptitle(f"{summary['data']} faces: {summary['trials']}, landmarks {summary['landmarks']}")
     return _save(fig, path)
 
@@ -200,14 +207,12 @@ def plot_sweep(summary: dict, name: str, path: Path) -> Path:
             xs = [it[key] for it in items]
             ys = [np.nan if it[metric] is None else it[metric] for it in items]
             ax.plot(xs, ys, "o-", label=v)
-        if metric == "mse_px2" and synthetic and name != "noise":
-            fl = per[next(iter(per))][0].get("noise_floor")
-            if fl:
-                ax.axhline(fl, color="grey", ls="--", lw=1, label="noise floor")
+        items = next(iter(per.values()))
         if metric == "mse_px2" and synthetic and name == "noise":
-            items = next(iter(per.values()))
             ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
                     label="noise floor")
+        elif metric == "mse_px2" and synthetic and items[0].get("noise_floor"):
+            ax.axhline(items[0]["noise_floor"], color="grey", ls="--", lw=1, label="noise floor")
         ax.set_title(title)
         ax.grid(alpha=0.3)
         if xlog:
@@ -283,7 +288,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
     previous run's set that this one lacks are removed, other files left. Returns the paths written."""
     from candidefit.io.fileset import FileSet
-    from candidefit.photo.outputs import _write_file
+    from candidefit.photo.outputs import write_set_file
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
 
@@ -296,7 +301,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         for name, draw in figures.items():
             draw(files.temp(f"{name}.png"))
         for name, text in texts({name: f"{name}.png" for name in figures}).items():
-            _write_file(files, name, shown_path(text).encode("utf-8"))  # undecodable names escaped
+            write_set_file(files, name, shown_path(text).encode("utf-8"))  # undecodable names escaped
         listing = files.listing()
         files.commit({**to_jsonable(summary), "outputs": {"files": listing}})
     return [folder / f["name"] for f in listing] + [folder / manifest]
@@ -465,31 +470,16 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
     cams = summary["cameras"]
     if cams:
-        heads = [f"{c} ({b['faces']})" for c, b in cams.items()]
-        rows = [[v] + [_fmt(cams[c]["variants"][v]["mse_px2"]) + " / " + _fmt(cams[c]["variants"][v]["mse_px2_median"])
-                       for c in cams] for v in summary["variants"]]
-        out["MSE px² per camera (mean / median; faces)"] = (["variant"] + heads, rows)
-        rows = [[v] + [_pct(cams[c]["variants"][v]["e_flip_trial_fraction"]) + " / "
-                       + _fmt(cams[c]["variants"][v]["e_flip_mean"]) for c in cams] for v in summary["variants"]]
-        out["faces folded per camera (fraction / mean e_flip)"] = (["variant"] + heads, rows)
-    tg = summary.get("targets") or {}
-    if tg:
-        rows = []
-        def show(k, x):
-            if isinstance(x, dict):
-                return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
-            if isinstance(x, str) or x is None:
-                return "–" if x is None else x
-            if k.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
-                return f"{100 * x:.2f}%"
-            if k.startswith("time"):
-                return f"{x:.0f} s"
-            return _fmt(x)
-
-        for k, t in tg.items():
-            rows.append([k, show(k, t["value"]), show(k, t["bound"]),
-                         "–" if t["met"] is None else ("met" if t["met"] else "MISSED")])
-        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], rows)
+        heads = ["variant"] + [f"{c} ({b['faces']})" for c, b in cams.items()]
+        for title, cell in (("MSE px² per camera (mean / median; faces)",
+                             lambda s: f"{_fmt(s['mse_px2'])} / {_fmt(s['mse_px2_median'])}"),
+                            ("faces folded per camera (fraction / mean e_flip)",
+                             lambda s: f"{_pct(s['e_flip_trial_fraction'])} / {_fmt(s['e_flip_mean'])}")):
+            out[title] = (heads, [[v] + [cell(cams[c]["variants"][v]) for c in cams] for v in summary["variants"]])
+    if tg := summary.get("targets"):
+        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], [
+            [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
+             "–" if t["met"] is None else ("met" if t["met"] else "MISSED")] for k, t in tg.items()])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
         from candidefit.evaluation.identity import identity_tables
 
@@ -497,19 +487,24 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     return out
 
 
+def _target_cell(key: str, x) -> str:
+    """A value or bound of the MUCT target ``key`` as its table shows it."""
+    if isinstance(x, dict):
+        return ", ".join(f"{a} {_fmt(b)}" for a, b in x.items())
+    if isinstance(x, str) or x is None:
+        return "–" if x is None else x
+    if key.startswith(("fold_free", "mse_below")):  # fractions of faces, to 0.01 %
+        return f"{100 * x:.2f}%"
+    return f"{x:.0f} s" if key.startswith("time") else _fmt(x)
+
+
 def plot_muct_distributions(records, summary: dict, path: Path) -> Path:
     """MSE (log) and ``e_flip`` box plots per variant over every MUCT face."""
     plt = _plt()
-    per = {v: [r for r in records if r.variant == v and r.ok] for v in summary["variants"]}
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
-    for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
-        data = [[getattr(r, key) for r in recs] or [np.nan] for recs in per.values()]
-        ax.boxplot(data, tick_labels=list(per), showmeans=True, whis=(5, 95), flierprops={"markersize": 2})
-        ax.set_title(title + ", whiskers 5-95%")
+    per = {v: [r for r in records if r.variant == v] for v in summary["variants"]}
+    fig, axes = _mse_eflip_boxes(plt, per, (13, 4.4), ", whiskers 5-95%", whis=(5, 95), flierprops={"markersize": 2})
+    for ax in axes:
         ax.tick_params(axis="x", rotation=45)
-        if key == "mse_px2":
-            ax.set_yscale("log")
-        ax.grid(alpha=0.3)
     fig.suptitle(f"MUCT: {summary['faces']} faces ({summary['subset']}), scheme muct68")
     return _save(fig, path)
 
