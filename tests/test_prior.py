@@ -62,7 +62,9 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
 
     fitter = Fitter(model, "ibug68", prior=name)
     setup = fitter.setup()
-    assert type(fitter.term) is PRIORS[name]
+    own = make_prior(name, model.vertices, model.triangles).weights  # the term of that name
+    assert fitter.term.name == name and np.allclose(fitter.term.weights[0], own[0], rtol=1e-12)
+    assert fitter.term.weights[1:] == own[1:]
     term = setup.prior.term(name, angle_deg=30.0)
     rng = np.random.default_rng(2)
     # large enough that some triangles turn past 30 degrees (the hinge is active)

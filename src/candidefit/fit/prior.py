@@ -5,7 +5,9 @@
 
 from __future__ import annotations
 
+import inspect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,10 +22,6 @@ __all__ = [
     "e_flip",
     "e_flipw",
     "PriorTerm",
-    "NormalsPrior",
-    "AreaNormalsPrior",
-    "TurnHingePrior",
-    "NormalsHingePrior",
     "PRIORS",
     "make_prior",
     "unit_normals_from_edges",
@@ -115,7 +113,7 @@ class TopologyPrior:
 
     def residuals(self, p: np.ndarray) -> np.ndarray:
         """``n(T̂_k) − n(T̄_k)`` for all k (Eq. 9's residuals), flattened (3T,)."""
-        return self._normals.residuals(*self.edges(p))
+        return self.term("normals").residuals(*self.edges(p))
 
     def measures(self, p: np.ndarray) -> tuple[float, int, float]:
         """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts, the
@@ -125,11 +123,7 @@ class TopologyPrior:
 
     def value(self, p: np.ndarray) -> float:
         """``g`` at parameters ``p`` (Eq. 9)."""
-        return self._normals.value(*self.edges(p))
-
-    @property
-    def _normals(self) -> NormalsPrior:
-        return NormalsPrior(self.n_bar, self.area_bar)
+        return self.term("normals").value(*self.edges(p))
 
 
 # ------------------------------------------------------------------------------------------
@@ -144,21 +138,16 @@ def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
 
 
 class PriorTerm:
-    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` as least-squares residuals of the deformed triangles
-    (edges ``e1, e2`` (T, 3); ``tri`` a subset), one of a family per triangle:
-    ``w_k·(n̂_k − n̄_k)`` and ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)``, given by :attr:`weights`
-    ``(w, w_h, cos θ₀)``, from which the compiled kernels take value, Jacobian and normal
-    equations; :meth:`residuals` is the plain formula.
+    """A topology prior ``g(T̂) = ‖r(T̂)‖²`` (:data:`PRIORS` ``name``) as least-squares residuals of the
+    deformed triangles (edges ``e1, e2`` (T, 3)), per triangle ``w_k·(n̂_k − n̄_k)`` and
+    ``w_h·max(0, cos θ₀ − n̂_k·n̄_k)`` with :attr:`weights` ``(w, w_h, cos θ₀)``, from which the
+    compiled kernels take value, Jacobian and normal equations; :meth:`residuals` is the plain formula.
     """
 
-    name = ""
-    #: Keyword parameters of the constructor (beyond the neutral mesh), see :func:`make_prior`.
-    parameters: tuple[str, ...] = ()
-
-    def __init__(self, n_bar: np.ndarray, area_bar: np.ndarray):
+    def __init__(self, name: str, n_bar: np.ndarray, weights: tuple[np.ndarray, float, float]):
+        self.name = name
         self.n_bar = np.ascontiguousarray(n_bar, dtype=float)
-        self.area_bar = np.asarray(area_bar, dtype=float)
-        self.weights: tuple[np.ndarray, float, float] = (np.ones(len(self.n_bar)), 0.0, 0.0)
+        self.weights = weights
 
     def residuals(self, e1: np.ndarray, e2: np.ndarray, tri: np.ndarray | None = None) -> np.ndarray:
         """Residuals ``r`` of the triangles ``tri`` (default all) with edges ``e1[tri], e2[tri]``: the
@@ -190,70 +179,43 @@ class PriorTerm:
                              self.n_bar)[3]
 
 
-class NormalsPrior(PriorTerm):
-    """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``, residuals ``r_k = n̂_k − n̄_k``
-    (3 per triangle), Jacobian ``∂n̂_k/∂p``; :attr:`weights` ``(1, 0, 0)``."""
-
-    name = "normals"
+def _normals(n_bar, area_bar):
+    """The paper's prior (Eq. 9): ``g = Σ_k ‖n̂_k − n̄_k‖²``."""
+    return np.ones(len(n_bar)), 0.0, 0.0
 
 
-class AreaNormalsPrior(PriorTerm):
-    """Eq. 9 weighted by the neutral triangle areas: ``g = Σ_k (Ā_k/mean Ā)·‖n̂_k − n̄_k‖²``;
-    residuals ``r_k = √(Ā_k/mean Ā)·(n̂_k − n̄_k)`` (the weights are constants, so
-    ``∂r_k/∂p = √(Ā_k/mean Ā)·∂n̂_k/∂p``). Small triangles (eyelids, lips) turn more freely."""
-
-    name = "area-normals"
-
-    def __init__(self, n_bar, area_bar):
-        super().__init__(n_bar, area_bar)
-        self.weights = (np.sqrt(self.area_bar / max(float(self.area_bar.mean()), 1e-300)), 0.0, 0.0)
+def _area_normals(n_bar, area_bar):
+    """Eq. 9 weighted by the neutral areas, ``Σ_k (Ā_k/mean Ā)·‖n̂_k − n̄_k‖²``: small triangles
+    (eyelids, lips) turn more freely."""
+    return np.sqrt(area_bar / max(float(area_bar.mean()), 1e-300)), 0.0, 0.0
 
 
-class TurnHingePrior(PriorTerm):
-    """A prior on folding alone: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²`` (``θ₀ = angle_deg``), zero
-    below the free turn ``θ₀`` and quadratic past it.
-    """
-
-    name = "turn-hinge"
-    parameters = ("angle_deg",)
-
-    def __init__(self, n_bar, area_bar, angle_deg: float = 60.0):
-        super().__init__(n_bar, area_bar)
-        self.angle_deg = float(angle_deg)
-        self.cos0 = math.cos(math.radians(self.angle_deg))
-        self.weights = (np.zeros(len(self.n_bar)), 1.0, self.cos0)
+def _turn_hinge(n_bar, area_bar, angle_deg: float = 60.0):
+    """Folding alone: ``g = Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²`` (``θ₀ = angle_deg``)."""
+    return np.zeros(len(n_bar)), 1.0, math.cos(math.radians(float(angle_deg)))
 
 
-class NormalsHingePrior(PriorTerm):
-    """Eq. 9 plus a penalty on folding: ``g = Σ_k ‖n̂_k − n̄_k‖² + β·max(0, cos θ₀ − n̂_k·n̄_k)²``
-    (``θ₀ = angle_deg``, ``β = hinge_weight``).
-    """
-
-    name = "normals-hinge"
-    parameters = ("angle_deg", "hinge_weight")
-
-    def __init__(self, n_bar, area_bar, angle_deg: float = 85.0, hinge_weight: float = 100.0):
-        super().__init__(n_bar, area_bar)
-        self.angle_deg = float(angle_deg)
-        self.cos0 = math.cos(math.radians(self.angle_deg))
-        self.hinge_weight = float(hinge_weight)
-        self.weights = (np.ones(len(self.n_bar)), math.sqrt(self.hinge_weight), self.cos0)
+def _normals_hinge(n_bar, area_bar, angle_deg: float = 85.0, hinge_weight: float = 100.0):
+    """Eq. 9 plus ``β·Σ_k max(0, cos θ₀ − n̂_k·n̄_k)²`` (``θ₀ = angle_deg``, ``β = hinge_weight``)."""
+    return np.ones(len(n_bar)), math.sqrt(float(hinge_weight)), math.cos(math.radians(float(angle_deg)))
 
 
-#: The prior terms by name (``FitOptions.prior``).
-PRIORS: dict[str, type[PriorTerm]] = {c.name: c for c in (NormalsPrior, AreaNormalsPrior, TurnHingePrior,
-                                                          NormalsHingePrior)}
+#: The prior terms by name (``FitOptions.prior``): each maps the neutral normals and areas (and its
+#: keyword parameters) to the term's :attr:`PriorTerm.weights`.
+PRIORS: dict[str, Callable[..., tuple[np.ndarray, float, float]]] = {
+    "normals": _normals, "area-normals": _area_normals, "turn-hinge": _turn_hinge, "normals-hinge": _normals_hinge}
 
 
 def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) -> PriorTerm:
     """The prior term ``name`` (a key of :data:`PRIORS`) for the neutral mesh ``v_bar``.
 
-    ``params`` that the term takes (its ``parameters``, e.g. ``angle_deg`` of ``turn-hinge``) and
-    are not None go to its constructor; the others are ignored."""
+    ``params`` that the term takes (e.g. ``angle_deg`` of ``turn-hinge``) and are not None go to
+    it; the others are ignored."""
     return _build_prior(name, triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), params)
 
 
 def _build_prior(name: str, n_bar: np.ndarray, area_bar: np.ndarray, params: dict) -> PriorTerm:
-    cls = PRIORS[name]
-    kw = {k: v for k, v in params.items() if k in cls.parameters and v is not None}
-    return cls(n_bar, area_bar, **kw)
+    weights = PRIORS[name]
+    takes = inspect.signature(weights).parameters
+    kw = {k: v for k, v in params.items() if k in takes and k not in ("n_bar", "area_bar") and v is not None}
+    return PriorTerm(name, n_bar, weights(np.asarray(n_bar), np.asarray(area_bar, dtype=float), **kw))
