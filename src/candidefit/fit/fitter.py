@@ -219,7 +219,7 @@ def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: 
     arguments; ``tied``: the units the scheme cannot tell apart held at 0 (:mod:`candidefit.fit.ties`).
     """
     excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
-    return _Prepared.of(model, options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
+    return _Prepared.of(options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
 
 
 @functools.lru_cache(maxsize=1)
@@ -404,7 +404,7 @@ class Fitter:
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
                     prep = self._for_points(items[i][0])._prepared_for(False)
-                    f = _real_array(items[i][0], "landmarks")[prep.point_indices]
+                    f = _real_array(items[i][0], "landmarks")[prep.setup.point_indices]
                     results[i] = prep.result(f, outcome.image_size, outcome)
         if bad:
             k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
@@ -436,7 +436,7 @@ class Fitter:
         if prep.planar is not None:
             raise InputError(prep.planar, param="scheme")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
-        p0 = np.zeros(prep.n_parameters)
+        p0 = np.zeros(setup.basis.shape[2])
         camera0 = None
         if initial is not None:
             p0[:setup.n_shape] = initial.parameters.s
@@ -446,16 +446,12 @@ class Fitter:
                 camera0 = initial.camera
         if fixed_shape is not None:
             p0[:setup.n_shape] = fixed_shape
-        # the face size for the scale-invariant prior weight: every given (finite) feature point
-        lam = lam_s = 0.0
-        lam_a = 0.0
+        # the prior's and ridges' weights scaled to the face: every given (finite) feature point
+        lam = lam_s = lam_a = 0.0
         if self.method.prior:
             given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
-            lam = effective_lambda(given, options.lambda_t, options.scale_invariant)
-            if self.experiment.lambda_s:
-                lam_s = effective_lambda(given, self.experiment.lambda_s, options.scale_invariant)
-            if self.experiment.lambda_a:
-                lam_a = effective_lambda(given, self.experiment.lambda_a, options.scale_invariant)
+            lam, lam_s, lam_a = (effective_lambda(given, w, options.scale_invariant) if w else 0.0
+                                 for w in (options.lambda_t, self.experiment.lambda_s, self.experiment.lambda_a))
         return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
                              self.experiment.lambda_floor, rho, lam_a, self._preferred_against)
 
@@ -474,8 +470,14 @@ class Fitter:
                 with_shape = self._with_shape_free(problem)
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
-        out = _outcome(problem, state, measured, numeric, t_start, problem.rho, checked)
-        return out._replace(standard_errors=se, normal=matrices if normal else None)
+        proj, mse, (g_value, flips, flips_w) = measured
+        warns, converged = checks.fit_checks(state, problem.f, proj, mse, problem.image_size, numeric,
+                                             rho=problem.rho, contour=problem.setup.contour)
+        if checked and not any(w.code == "non_finite" for w in warns):
+            warns += checks.plausibility_checks(problem.setup, state.p, flips, problem.f, problem.rho)
+        return _Outcome(state.p, state.camera, state.model_points, proj, mse, g_value, flips, flips_w,
+                        tuple(state.history), state.iterations, converged, tuple(warns), state.lambda_used,
+                        problem.image_size, time.perf_counter() - t_start, se, matrices if normal else None)
 
     def _with_shape_free(self, problem: Problem) -> Problem:
         """The problem whose normal equations give the standard errors: a held shape (tracking,
@@ -606,44 +608,23 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
-def _outcome(pb: Problem, state: FitState, measured: tuple, numeric: list, t_start: float, rho: float,
-             plausible: bool) -> _Outcome:
-    """The :class:`_Outcome` of a procedure's state and its :func:`_measures`, checked
-    (:func:`candidefit.fit.checks.fit_checks`; ``numeric``: the RuntimeWarnings of the fit;
-    ``rho``: the feature points' RMS radius; ``plausible``: with the plausibility checks)."""
-    proj, mse, (g_value, flips, flips_w) = measured
-    camera, p, X = state.camera, state.p, state.model_points
-    warns, converged = checks.fit_checks(state, pb.f, proj, mse, pb.image_size, numeric, rho=rho,
-                                          contour=pb.setup.contour)
-    if plausible and not any(w.code == "non_finite" for w in warns):
-        warns += checks.plausibility_checks(pb.setup, p, flips, pb.f, rho)
-    return _Outcome(p, camera, X, proj, mse, g_value, flips, flips_w, tuple(state.history), state.iterations,
-                    converged, tuple(warns), state.lambda_used, pb.image_size, time.perf_counter() - t_start)
-
-
 @dataclass(frozen=True, eq=False)
 class _Prepared:
     """What every fit of one Fitter and setup shares, worked out once (the camera's checks of the
     points, the results' names and subsets); :meth:`result` makes a :class:`FitResult`."""
 
     setup: FitSetup
-    model: CandideModel
-    point_indices: np.ndarray
+    options: FitOptions
     free_mask: np.ndarray
-    n_parameters: int
     too_few: str | None
     planar: str | None
     method_name: str
     lambda_t: float
-    lambda_c: float
-    contour: str
-    focal_length: float | None
     unit_indices: dict
-    options: FitOptions | None = None
 
     @classmethod
-    def of(cls, model: CandideModel, options: FitOptions, setup: FitSetup) -> _Prepared:
-        """The shared part of the fits with ``setup`` of ``model`` and ``options`` (validated)."""
+    def of(cls, options: FitOptions, setup: FitSetup) -> _Prepared:
+        """The shared part of the fits with ``setup`` and ``options`` (validated)."""
         method, kind = setup.method, options.camera_kind
         camera = camera_class(kind)
         n = setup.point_indices.size
@@ -651,9 +632,8 @@ class _Prepared:
                    f"{n} feature points with model vertices; the {kind} camera needs at least {camera.min_points}")
         planar = (f"the model vertices of the {n} feature points lie on one plane; the {kind} camera cannot be "
                   "estimated from them") if camera.needs_3d_points and not setup.spans_3d else None
-        K = setup.basis.shape[2]
         ks = setup.n_shape
-        free_mask = np.isin(np.arange(K), setup.free)
+        free_mask = np.isin(np.arange(setup.basis.shape[2]), setup.free)
         indices = dict(
             estimated_shape=tuple(int(i) for i in setup.free if i < ks),
             estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
@@ -662,48 +642,46 @@ class _Prepared:
             shape_subsets=setup.shape_split.subsets,
             animation_subsets=setup.animation_split.subsets)
         name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
-        return cls(setup, model, setup.point_indices, free_mask, K, too_few, planar, name,
-                   options.lambda_t if method.prior else 0.0, options.lambda_c, options.contour,
-                   options.focal_length, indices, options)
+        return cls(setup, options, free_mask, too_few, planar, name, options.lambda_t if method.prior else 0.0,
+                   indices)
 
     def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
         that computed ``out``."""
-        ks, p, mse, se = self.setup.n_shape, out.p, out.mse, out.standard_errors
-        parameters = FitParameters.for_model(self.model, p[:ks].copy(), p[ks:].copy(), **self.unit_indices, se=se,
+        ks, p, mse, se, model = self.setup.n_shape, out.p, out.mse, out.standard_errors, self.setup.model
+        parameters = FitParameters.for_model(model, p[:ks].copy(), p[ks:].copy(), **self.unit_indices, se=se,
                                              undetermined=self.undetermined(se))
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
             e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
             iterations=out.iterations, converged=out.converged, time_s=out.time_s,
-            lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.lambda_c,
-            contour=self.contour)
-        model = self.model
+            lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.options.lambda_c,
+            contour=self.options.contour)
         v_hat = model.deform(p[:ks], p[ks:])  # Eq. 1
         mesh = FitMesh(v_hat=v_hat, triangles=model.triangles,
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
-                       landmark_indices=self.point_indices.copy(), rigid_points=self.rigid_points(p[:ks]))
+                       landmark_indices=self.setup.point_indices.copy(), rigid_points=self.rigid_points(p[:ks]))
         result = FitResult(method=self.method_name, camera=out.camera, parameters=parameters,
                            diagnostics=diagnostics, mesh=mesh, warnings=out.warnings, image_size=image_size,
-                           focal_length=self.focal_length, options=self.options)
+                           focal_length=self.options.focal_length, options=self.options)
         return with_head_pose(result)
 
     @functools.cached_property
     def ranges(self) -> np.ndarray:
         """The units' typical ranges (:func:`candidefit.fit.uncertainty.typical_ranges`)."""
-        return typical_ranges(self.model)
+        return typical_ranges(self.setup.model)
 
     def undetermined(self, se: np.ndarray | None) -> tuple[str, ...]:
         """The short ids of the units not determined for this face (:func:`candidefit.fit.uncertainty.undetermined`)."""
         if se is None:
             return ()
-        ids = self.model.shape_unit_ids + self.model.animation_unit_ids
+        ids = self.setup.model.shape_unit_ids + self.setup.model.animation_unit_ids
         return tuple(ids[i] for i in undetermined(se, self.ranges))
 
     def rigid_points(self, s: np.ndarray) -> np.ndarray:
         """The head pose's points (``FitMesh.rigid_points``): ``v̄ + S·s`` (Eq. 1 with ``a = 0``) at
         each feature point, NaN on the contour points (docs/estimator.md, "Head pose")."""
-        X = self.setup.scheme.pair_points(self.model.deform(s))
+        X = self.setup.scheme.pair_points(self.setup.model.deform(s))
         X[self.setup.contour] = np.nan
         return X
 
