@@ -95,8 +95,13 @@ def test_the_shape_steps_normal_equations_are_the_costs_gradient(model, fitter, 
     terms = [_ViewTerms(fitter, st, cols, 0.25) for st in starts]
     s0 = np.mean([st.p[cols] for st in starts], axis=0)
 
-    def cost(x):
-        return sum(t.cost(x)[1] for t in terms)
+    def cost(x):  # the views' Eq. 10 costs by the plain formula: projected landmarks and the prior
+        total = 0.0
+        for t in terms:
+            X, e1, e2 = t._state(x)
+            d = t.camera.project(X) - t.f
+            total += float(np.vdot(d, d)) + t.lam * t.term.value(e1, e2)
+        return total
 
     g = sum(t.normal_equations(s0)[1] for t in terms)  # Jᵀr: half the cost's gradient
     h = 1e-6

@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from contextlib import closing
+from contextlib import closing, contextmanager
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
@@ -277,9 +277,18 @@ class Fitter:
         state["_pool"], state["_restricted"] = None, {}  # the workers are this process's
         return state
 
+    @contextmanager
     def _one_blas_thread(self):
         """A context holding BLAS to one thread during a fit, setting back what it changed."""
-        return _OneThread(_thread_controller(len(sys.modules)).lib_controllers)
+        libs = _thread_controller(len(sys.modules)).lib_controllers
+        changed = [(lib, n) for lib in libs if (n := lib.get_num_threads()) not in (1, None)]
+        for lib, _ in changed:
+            lib.set_num_threads(1)
+        try:
+            yield
+        finally:
+            for lib, n in changed:
+                lib.set_num_threads(n)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
         """The precomputed setup (with the shape held fixed: made at its first use)."""
@@ -552,28 +561,6 @@ class Fitters:
         return fitter.fit(landmarks, image_size=image_size, initial=initial, fixed_shape=fixed_shape)
 
 
-class _OneThread:
-    """The context of :meth:`Fitter._one_blas_thread`: each threadpool library (threadpoolctl's
-    controllers) not at one thread is set to one on entry and back to its own count on exit."""
-
-    __slots__ = ("libs", "changed")
-
-    def __init__(self, libs):
-        self.libs = libs
-        self.changed: list = []
-
-    def __enter__(self):
-        self.changed = [(lib, n) for lib in self.libs if (n := lib.get_num_threads()) not in (1, None)]
-        for lib, _ in self.changed:
-            lib.set_num_threads(1)
-        return self
-
-    def __exit__(self, *exc):
-        for lib, n in self.changed:
-            lib.set_num_threads(n)
-        return False
-
-
 class _Outcome(NamedTuple):
     """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the rest
     is the Fitter's); what a fit_many worker sends back."""
@@ -705,19 +692,15 @@ def _warm_up(fitter: Fitter) -> None:
         pass
 
 
-def _fit_outcome(fitter: Fitter, item: tuple) -> _Outcome | InputError:
-    """The :class:`_Outcome` of fitting a fit_many item ``(landmarks, image_size)`` with ``fitter``
-    (BLAS threads as the worker set them); a bad input is returned (as the InputError), for the
-    caller to raise."""
-    landmarks, image_size = item
-    t_start = time.perf_counter()
-    try:
-        fitter = fitter._for_points(landmarks)
-        return fitter._solve(fitter._problem(landmarks, image_size, None, None)[1], t_start)
-    except InputError as exc:
-        return exc
-
-
-def _fit_chunk(fitter: Fitter, items: list) -> list:
-    """The :class:`_Outcome` (or InputError) of each of a chunk of fit_many items."""
-    return [_fit_outcome(fitter, item) for item in items]
+def _fit_chunk(fitter: Fitter, items: list) -> list[_Outcome | InputError]:
+    """The :class:`_Outcome` of fitting each of a chunk of fit_many items ``(landmarks, image_size)``
+    (BLAS threads as the worker set them); a bad input's InputError, for the caller to raise."""
+    out: list[_Outcome | InputError] = []
+    for landmarks, image_size in items:
+        t_start = time.perf_counter()
+        try:
+            one = fitter._for_points(landmarks)
+            out.append(one._solve(one._problem(landmarks, image_size, None, None)[1], t_start))
+        except InputError as exc:
+            out.append(exc)
+    return out

@@ -131,13 +131,6 @@ class _ViewTerms:
         p[self.cols] = s
         return (self.X0 + self.B @ (s - self.s0), *self.prior.edges(p))
 
-    def cost(self, s: np.ndarray) -> tuple[float, float]:
-        """The landmark term and the view's whole cost at ``s``."""
-        X, e1, e2 = self._state(s)
-        d = self.camera.project(X) - self.f
-        rss = float(np.vdot(d, d))
-        return rss, rss + self.lam * self.term.value(e1, e2) if self.lam else rss
-
     def normal_equations(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """``JᵀJ``, ``Jᵀr`` and the cost of the view at ``s`` (:func:`~candidefit.fit.kernels.normal_equations`)."""
         X, e1, e2 = self._state(s)
