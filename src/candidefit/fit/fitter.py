@@ -475,8 +475,9 @@ class Fitter:
             measured = _measures(problem, state)
             if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
                 state, measured = self._unfold(problem, state, measured)
-            if checked:
-                with_shape = self._with_shape_free(problem)
+            if checked:  # the standard errors count a held shape (tracking, fit_person's refits) as estimated
+                held = not np.any(problem.setup.free < problem.setup.n_shape)
+                with_shape = replace(problem, setup=self.setup()) if held else problem
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
         proj, mse, (g_value, flips, flips_w) = measured
@@ -487,13 +488,6 @@ class Fitter:
         return _Outcome(state.p, state.camera, state.model_points, proj, mse, g_value, flips, flips_w,
                         tuple(state.history), state.iterations, converged, tuple(warns), state.lambda_used,
                         problem.image_size, time.perf_counter() - t_start, se, matrices if normal else None)
-
-    def _with_shape_free(self, problem: Problem) -> Problem:
-        """The problem whose normal equations give the standard errors: a held shape (tracking,
-        ``fit_person``'s refits) counted as estimated."""
-        if np.any(problem.setup.free < problem.setup.n_shape):
-            return problem
-        return replace(problem, setup=self._prepared_for(False).setup)
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
         """A fit of Eq. 10 that ended folded, refitted with an estimated camera (a warm-started fit

@@ -131,14 +131,14 @@ class _Solver:
         parameters and edges are unchanged."""
         setup, corr = self.setup, self.corr
         interpolate_rows(rows, corr.i0, corr.i1, corr.t, self._free_basis, self.p[setup.free], self.points())
-        if self.has_fixed:
-            self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
+        self._add_fixed(rows)
 
-    def fixed_offset(self, i0, i1, t) -> np.ndarray:
-        """Displacement (n, 3) of correspondence points by the parameters that are not estimated
-        (held at their start values, e.g. a fixed shape; used when :attr:`has_fixed`)."""
-        b = self.setup.basis
-        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
+    def _add_fixed(self, rows: np.ndarray) -> None:
+        """Move the model points ``rows`` by the parameters that are not estimated (held at their
+        start values, e.g. a fixed shape; none unless :attr:`has_fixed`)."""
+        if self.has_fixed:
+            b, i0, i1, t = self.setup.basis, self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows, None]
+            self.X[rows] += ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
@@ -220,8 +220,5 @@ class _Solver:
         moved = rematch_contour(self.contour, x2, (corr.i0, corr.i1, corr.t), self._free_basis,
                                 self.p[setup.free], self.points())
         self._x2 = None
-        if not moved.size:
-            return False
-        if self.has_fixed:
-            self.X[moved] += self.fixed_offset(corr.i0[moved], corr.i1[moved], corr.t[moved, None])
-        return True
+        self._add_fixed(moved)
+        return bool(moved.size)

@@ -126,14 +126,6 @@ class SubsetSplit:
     def subset_names(self) -> list[list[str]]:
         return [[self.names[i] for i in U] for U in self.subsets]
 
-    def to_dict(self) -> dict:
-        return {
-            "estimable": len(self.estimable),
-            "estimable_names": [self.names[i] for i in self.estimable],
-            "non_estimable_names": [self.names[i] for i in self.non_estimable],
-            "subsets": self.subset_names(),
-        }
-
 
 def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAMBDA_C_DEFAULT,
                      restricted: bool = True, allowed=None, M_I: np.ndarray | None = None) -> SubsetSplit:
