@@ -422,7 +422,8 @@ class Fitter:
 
     # the skeleton ---------------------------------------------------------------------------
     def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
-        """Validate one fit's input and prepare its :class:`Problem`."""
+        """Validate one fit's input and prepare its :class:`Problem` (``self``: the Fitter of the points
+        given, :meth:`_for_points`, so that every paired point is finite)."""
         model, options = self.model, self.options
         image_size = _check_image_size(image_size)
         f_all = _check_landmarks(landmarks, self.scheme)
@@ -434,11 +435,6 @@ class Fitter:
         prep = self._prepared_for(fixed_shape is not None)
         setup = prep.setup
         f = f_all[setup.point_indices]
-        all_finite = bool(np.isfinite(f_all).all())
-        if not all_finite and not np.isfinite(f).all():
-            bad = setup.point_indices[~np.all(np.isfinite(f), axis=1)]
-            raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are NaN or inf",
-                             param="landmarks")
         if prep.too_few is not None:
             raise InputError(prep.too_few, param="landmarks")
         rho = _check_spread(f, setup.point_indices)
@@ -458,7 +454,7 @@ class Fitter:
         # the prior's and ridges' weights scaled to the face: every given (finite) feature point
         lam = lam_s = lam_a = 0.0
         if self.method.prior:
-            given = f_all if all_finite else f_all[np.isfinite(f_all).all(axis=1)]
+            given = f_all if np.isfinite(f_all).all() else f_all[np.isfinite(f_all).all(axis=1)]
             lam, lam_s, lam_a = (effective_lambda(given, w, options.scale_invariant) if w else 0.0
                                  for w in (options.lambda_t, self.experiment.lambda_s, self.experiment.lambda_a))
         return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
