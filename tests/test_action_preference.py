@@ -82,7 +82,7 @@ def test_penalty_value_and_gradient_are_the_formula(model):
     ks = model.n_shape_units
     fitter, f, pb = _problem(model, Experiment(lambda_a=300.0))
     solver = _start(pb, rematch=True)[0]
-    rho, target = solver.ridge
+    rho = solver.ridge
     free = solver.setup.free
     a = fitter.fit(f, IMAGE_SIZE).parameters.a
     fap = np.array([u.startswith("FAP") for u in model.animation_unit_ids])
@@ -92,7 +92,7 @@ def test_penalty_value_and_gradient_are_the_formula(model):
     assert want > 0 and solver.ridge_value(pf) == pytest.approx(want, rel=1e-12)
     N = 12 + free.size
     H, g = np.zeros((N, N)), np.zeros(N)
-    v = K.shape_ridge_normal_equations(H, g, 12, pf, rho, target)
+    v = K.shape_ridge_normal_equations(H, g, 12, pf, rho)
     assert v == pytest.approx(want, rel=1e-12)
     np.testing.assert_allclose(np.diag(H)[12:], rho, rtol=1e-14)
     h = 1e-6

@@ -331,7 +331,7 @@ def test_fused_step_is_its_parts(fitter):
     pts, pa, lam = solver.points(), solver._prior_args, solver.lam
     assert lam > 0 and solver.contour is not None
     state = K.SolverState(pts, solver.e1, solver.e2, pa, solver.p, setup.free, solver._outline)
-    H, g, cost, delta, Xn, e1n, e2n, gn, outline = K.linearized_step(lin, solver.f, lam, solver._ridge_args, 1e-2,
+    H, g, cost, delta, Xn, e1n, e2n, gn, outline = K.linearized_step(lin, solver.f, lam, np.zeros(0), 1e-2,
                                                                      blocks, 12, tuple(state))
     H0, g0, c0 = K.normal_equations(lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa)
     close = functools.partial(np.testing.assert_allclose, rtol=1e-12, atol=1e-12)
@@ -360,16 +360,16 @@ def test_fused_step_adds_the_shape_ridge_before_the_step(model):
 
     solver = _solver_at(Fitter(model, "ibug68", experiment=Experiment(lambda_s=1e3)), 4)
     setup = solver.setup
-    assert solver.ridge is not None and np.count_nonzero(solver.ridge[0]) > 5
+    assert np.count_nonzero(solver.ridge) > 5
     lin = solver.camera.linearize(solver.X)
     bcols, bptr = setup.columns(12)
     pts, pa, lam = solver.points(), solver._prior_args, solver.lam
     p = solver.p.copy()
     p[setup.free] += 0.05  # the ridge pulls the shape back to zero
     state = (pts, solver.e1, solver.e2, pa, p, setup.free, solver._outline)
-    H, g, cost, delta, *_ = K.linearized_step(lin, solver.f, lam, solver._ridge_args, 1e-2, (bcols, bptr), 12, state)
+    H, g, cost, delta, *_ = K.linearized_step(lin, solver.f, lam, solver.ridge, 1e-2, (bcols, bptr), 12, state)
     H0, g0, c0 = K.normal_equations(lin, pts, solver.f, 12, lam, solver.e1, solver.e2, pa)
-    v = K.shape_ridge_normal_equations(H0, g0, 12, p[setup.free], *solver.ridge)
+    v = K.shape_ridge_normal_equations(H0, g0, 12, p[setup.free], solver.ridge)
     assert v > 0 and cost == pytest.approx(c0 + v, rel=1e-12)
     np.testing.assert_allclose(H, H0, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g, g0, rtol=1e-12, atol=1e-12)
@@ -566,8 +566,8 @@ def test_a_signal_during_fits_surfaces_only_as_the_interrupt():
 
 
 def test_shape_ridge_normal_equations_match_the_dense_reference_and_finite_differences(model, fitter):
-    """The shape ridge ``Σ_j ρ_j (p_j − t_j)²`` (FitOptions.lambda_s): its compiled normal
-    equations add exactly JᵀJ and Jᵀr of the residuals ``√ρ_j (p_j − t_j)`` (a diagonal Jacobian,
+    """The shape ridge ``Σ_j ρ_j p_j²`` (Experiment.lambda_s): its compiled normal
+    equations add exactly JᵀJ and Jᵀr of the residuals ``√ρ_j p_j`` (a diagonal Jacobian,
     zero in the action columns) to H and g, its value is ‖r‖², and ``2g`` is the central
     difference of that value; the weights are the squared largest displacements of the shape units."""
     from candidefit.evaluation.synthetic import max_displacement
@@ -582,21 +582,21 @@ def test_shape_ridge_normal_equations_match_the_dense_reference_and_finite_diffe
     lam_s, nc = 700.0, 12
     ridge = lam_s * w
     rng = np.random.default_rng(1)
-    pf, target = p[free], np.where(w > 0, rng.normal(0, 0.2, free.size), 0.0)
+    pf = p[free] + np.where(w > 0, rng.normal(0, 0.2, free.size), 0.0)
     N = nc + free.size
     A = rng.normal(size=(N, N))
     H0, g0 = A @ A.T, rng.normal(size=N)
     H, g = H0.copy(), g0.copy()
-    v = K.shape_ridge_normal_equations(H, g, nc, pf, ridge, target)
-    r = np.sqrt(ridge) * (pf - target)
+    v = K.shape_ridge_normal_equations(H, g, nc, pf, ridge)
+    r = np.sqrt(ridge) * pf
     J = np.diag(np.sqrt(ridge))
     np.testing.assert_allclose(H[nc:, nc:] - H0[nc:, nc:], J.T @ J, rtol=0, atol=1e-10)
     np.testing.assert_allclose(g[nc:] - g0[nc:], J.T @ r, rtol=0, atol=1e-12)
     assert np.array_equal(H[:nc], H0[:nc]) and np.array_equal(g[:nc], g0[:nc])
     assert v == pytest.approx(float(r @ r), rel=1e-12) and v > 0
-    assert K.shape_ridge_value(pf, ridge, target) == pytest.approx(v, rel=1e-14)
+    assert K.shape_ridge_value(pf, ridge) == pytest.approx(v, rel=1e-14)
     h = 1e-6
-    fd = np.array([(K.shape_ridge_value(pf + h * e, ridge, target) - K.shape_ridge_value(pf - h * e, ridge, target))
+    fd = np.array([(K.shape_ridge_value(pf + h * e, ridge) - K.shape_ridge_value(pf - h * e, ridge))
                    / (2 * h) for e in np.eye(free.size)])
     np.testing.assert_allclose(fd, 2.0 * (g[nc:] - g0[nc:]), rtol=1e-6, atol=1e-6)
 

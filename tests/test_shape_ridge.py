@@ -36,7 +36,7 @@ def test_solver_ridge_is_its_finite_difference_gradient(model):
     _, fs = benchmark_faces(model, 3, 0)
     _, problem = fitter._problem(fs[2], IMAGE_SIZE, None, None)
     solver = _start(problem, rematch=True)[0]
-    rho, target = solver.ridge
+    rho = solver.ridge
     free = solver.setup.free
     want = np.where(free < ks, problem.lambda_s * _d2(model)[np.minimum(free, ks - 1)], 0.0)
     np.testing.assert_allclose(rho, want, rtol=1e-13)
@@ -44,7 +44,7 @@ def test_solver_ridge_is_its_finite_difference_gradient(model):
     pf = np.random.default_rng(3).normal(0, 0.1, free.size)
     N = 12 + free.size
     H, g = np.zeros((N, N)), np.zeros(N)
-    v = K.shape_ridge_normal_equations(H, g, 12, pf, rho, target)
+    v = K.shape_ridge_normal_equations(H, g, 12, pf, rho)
     assert v == pytest.approx(solver.ridge_value(pf), rel=1e-14) == pytest.approx(float(np.sum(rho * pf ** 2)))
     np.testing.assert_allclose(np.diag(H)[12:], rho, rtol=1e-14)
     h = 1e-6

@@ -385,31 +385,26 @@ def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (te
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _shape_ridge_value(p, ridge, target):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The shape ridge ``Σ_j ρ_j·(p_j − t_j)²`` of the free parameters ``p`` (``ρ = ridge``,
-    ``t = target``; ``ρ_j = λ_s·d_j²``, zero for the action parameters).
-    """
+def _shape_ridge_value(p, ridge):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The ridge ``Σ_j ρ_j·p_j²`` of the free parameters ``p`` (``ρ = ridge``, e.g. ``λ_s·d_j²``)."""
     v = 0.0
     for j in range(p.shape[0]):
         if ridge[j] != 0.0:
-            d = p[j] - target[j]
-            v += ridge[j] * d * d
+            v += ridge[j] * p[j] * p[j]
     return v
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _shape_ridge_normal_equations(H, g, nc, p, ridge, target):  # pragma: no cover - compiled (tests)
-    """Add the shape ridge (:func:`shape_ridge_value`) to the normal equations in place
-    (``H_jj += ρ_j``, ``g_j += ρ_j·(p_j − t_j)`` after the ``nc`` camera columns); returns its value.
-    """
+def _shape_ridge_normal_equations(H, g, nc, p, ridge):  # pragma: no cover - compiled (tests)
+    """Add the ridge (:func:`shape_ridge_value`) to the normal equations in place (``H_jj += ρ_j``,
+    ``g_j += ρ_j·p_j`` after the ``nc`` camera columns); returns its value."""
     v = 0.0
     for j in range(p.shape[0]):
         r = ridge[j]
         if r != 0.0:
-            d = p[j] - target[j]
             H[nc + j, nc + j] += r
-            g[nc + j] += r * d
-            v += r * d * d
+            g[nc + j] += r * p[j]
+            v += r * p[j] * p[j]
     return v
 
 
@@ -610,8 +605,8 @@ def _trial_step(H, g, mu, blocks, nc, state, with_prior):  # pragma: no cover - 
 @njit(cache=True, error_model="numpy")
 def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no cover - compiled (tests)
     """One outer iteration's compiled part (Eq. 10): the normal equations at ``state``
-    (:func:`normal_equations`, plus the shape ridge ``ridge = (weights, target)``, empty arrays:
-    none) and the first damped step with its trial state (:func:`trial_step`).
+    (:func:`normal_equations`, plus the ridge of the weights ``ridge``, empty: none) and the first
+    damped step with its trial state (:func:`trial_step`).
 
     ``lin``, ``f``, ``nc``, ``lam`` as :func:`normal_equations`; ``mu``, ``blocks``, ``state``
     as :func:`trial_step`. Returns ``H, g, cost`` (the ridge's value in ``cost``), then
@@ -619,11 +614,11 @@ def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no c
     """
     pts, e1, e2, prior, p, free, _ = state
     H, g, cost = _normal_equations(lin, pts, f, nc, lam, e1, e2, prior)
-    if ridge[0].size:
+    if ridge.size:
         pf = np.empty(free.size)
         for j in range(free.size):
             pf[j] = p[free[j]]
-        cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge[0], ridge[1])
+        cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge)
     delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, mu, blocks, nc, state, lam != 0.0)
     return H, g, cost, delta, X_new, e1n, e2n, value, outline_new
 

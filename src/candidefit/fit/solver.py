@@ -66,12 +66,8 @@ class _Solver:
         self.mu = _MU0
         self.last_cost = float("nan")
         self._prior_args = self.term.arrays(setup.prior_columns)  # the prior as the kernels take it
-        #: the ridge's weights ρ_j per free parameter and the values it pulls to (None: no ridge)
-        self.ridge: tuple[np.ndarray, np.ndarray] | None = None
-        if ridge is not None and setup.method.prior:
-            self.ridge = (np.ascontiguousarray(ridge, dtype=float), np.zeros(setup.free.size))
-        #: the ridge as the fused kernel takes it (empty arrays: none)
-        self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
+        #: the ridge's weights ρ_j per free parameter (empty: no ridge)
+        self.ridge = np.ascontiguousarray(ridge if ridge is not None and setup.method.prior else [], dtype=float)
         idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
         #: the dynamic contour (:meth:`rematch_contour`) as the kernels take it, or None
         self.contour = (tuple(Contour(np.ascontiguousarray(self.f[idx]), E, allowed, ov, idx))
@@ -110,7 +106,7 @@ class _Solver:
 
     def ridge_value(self, p_free: np.ndarray) -> float:
         """The ridge ``Σ_j ρ_j·p_j²`` at the free parameters ``p_free`` (0 without ridge)."""
-        return shape_ridge_value(p_free, *self.ridge) if self.ridge is not None else 0.0
+        return shape_ridge_value(p_free, self.ridge) if self.ridge.size else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
         """Put the solver back at a saved state: camera, parameters and correspondences (copied
@@ -170,9 +166,9 @@ class _Solver:
         L = self._basis
         if L is not None:
             J_params = (J_params.reshape(-1, L.shape[0]) @ L).reshape(J_params.shape)  # one product
-        H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self._ridge_args, self.mu,
+        H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self.ridge, self.mu,
                                           blocks, nc, at)
-        p_free = p[setup.free] if self.ridge is not None else None
+        p_free = p[setup.free] if self.ridge.size else None
         if cost is None:
             cost = c + lam * self.g_value if lam else c  # the prior over all triangles
         self._x2 = None
