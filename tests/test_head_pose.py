@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
+from candidefit.fit.camera_step import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, head_angles
 from candidefit.fit.fitter import Fitter
-from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, head_angles
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.head_pose import _yaw_pitch_roll, head_pose
 from candidefit.geometry.rotations import euler_from_rotation, rotation_from_euler

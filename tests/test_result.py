@@ -12,9 +12,8 @@ import pytest
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
-from candidefit.fit.camera_step import with_head_pose
+from candidefit.fit.camera_step import FRONTAL_TILT_DEG, R_HEAD, with_head_pose
 from candidefit.fit.fitting import fit_landmarks
-from candidefit.fit.head_frame import FRONTAL_TILT_DEG, R_HEAD
 from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitPose, FitResult, check_same_model
 from candidefit.fit.schemes import get_scheme
 from candidefit.geometry.rotations import R_FRONTAL

@@ -92,7 +92,7 @@ def test_calibration_table_is_package_data():
     (a, b) float pairs, the values the generator wrote (ibug68's AUV0)."""
     from importlib.resources import files
 
-    from candidefit.fit.se_calibration import SE_CALIBRATION
+    from candidefit.fit.uncertainty import SE_CALIBRATION
 
     assert files("candidefit.fit").joinpath("se_calibration.json").is_file()
     assert sorted(SE_CALIBRATION) == [f"{s}/DLT-S-lambda" for s in ("ibug49", "ibug68", "mediapipe468",

@@ -24,7 +24,7 @@ from candidefit.evaluation.uncertainty import calibrate, coverage, unit_errors
 from candidefit.fit import fitter as fitter_module
 from candidefit.fit import uncertainty
 from candidefit.fit.fitter import Fitter
-from candidefit.fit.se_calibration import SE_CALIBRATION
+from candidefit.fit.uncertainty import SE_CALIBRATION
 from candidefit.model.lookup import load_model
 
 CALIBRATION_FILE = Path(uncertainty.__file__).with_name("se_calibration.json")

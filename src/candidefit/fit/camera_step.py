@@ -18,15 +18,17 @@ import numpy as np
 
 from candidefit.errors import CandidefitError
 from candidefit.fit.checks import FitWarning, focal_bounds, numeric_warnings, pose_checks
-from candidefit.fit.head_frame import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, head_angles
 from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, WeakPerspectiveCamera, camera_class
 from candidefit.geometry.cameras.base import _points
+from candidefit.geometry.head_pose import frame_angles
 from candidefit.geometry.head_pose import head_pose as scaled_orthographic_pose
+from candidefit.model.frame import FRONTAL_TILT_DEG, R_HEAD
 
 if TYPE_CHECKING:
     from candidefit.fit.result import FitResult
 
-__all__ = ["FitPose", "initial_camera", "degeneracy", "with_head_pose", "head_pose"]
+__all__ = ["FitPose", "initial_camera", "degeneracy", "with_head_pose", "head_pose", "head_angles", "FRONTAL_TILT_DEG",
+           "R_HEAD", "SE_INFLATION", "SE_FLOOR_DEG", "DEPTH_SD"]
 
 
 def _row(table: dict[type, Any], camera: Any) -> Any:
@@ -105,13 +107,37 @@ def degeneracy(camera: Camera, X: Any) -> list[str]:
 
 # --- the head pose ---------------------------------------------------------------------------
 
+# The calibration of the head angles' standard errors (head_pose's se_factor, se_floor_deg,
+# depth_sd; measured in docs/estimator.md, "Head pose").
+#: Factor on the normal-equation standard errors of the head pose: its residuals are model error,
+#: partly absorbed by the fitted shape and correlated between points (set once on AFLW2000-3D).
+SE_INFLATION = 2.5
+#: Added in quadrature to every head-pose standard error, degrees: the ground truth's own
+#: uncertainty (±1–3° on AFLW2000-3D) and that of the frontal direction.
+SE_FLOOR_DEG = 2.0
+#: Relative standard deviation of a face's depth for its width: the spread of the depth-to-width
+#: scale among the Surrey Face Model's faces (its PCA, each sample aligned to CANDIDE-3's mean
+#: feature points with one scale per axis: z/x has SD 0.15; ``tests/test_head_pose.py``
+#: recomputes it). The fitted shape units leave the depth free, and yaw and pitch scale with it.
+DEPTH_SD = 0.15
+
+
+def head_angles(R: np.ndarray) -> np.ndarray:
+    """Yaw, pitch, roll (degrees) of the head frame of the model-to-camera rotation ``R``.
+
+    >>> head_angles(np.diag([1.0, -1.0, -1.0])).round(2) + 0.0  # the model frame seen frontally
+    array([0. , 4.1, 0. ])
+    """
+    return frame_angles(R, R_HEAD)
+
+
 _OWN_POSE: dict[type, bool] = {WeakPerspectiveCamera: False, PinholeCamera: True, ProjectiveCamera: False}
 
 
 @dataclass(frozen=True, eq=False)
 class FitPose:
     """The head pose of a fit: a calibrated pinhole ``camera`` (model to camera, OpenCV axes),
-    the head frame's ``yaw``, ``pitch``, ``roll`` (degrees, :data:`candidefit.fit.head_frame.R_HEAD`),
+    the head frame's ``yaw``, ``pitch``, ``roll`` (degrees, :data:`R_HEAD`),
     their ``standard_errors`` (degrees; None for a pinhole fit's own camera) and the
     ``anisotropy`` of the scaled-orthographic pose (:mod:`candidefit.geometry.head_pose`)."""
 

@@ -8,14 +8,15 @@ is; docs/research/uncertainty.md). A unit whose standard error exceeds its typic
 from __future__ import annotations
 
 import functools
+import json
 import math
+from importlib.resources import files
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack
 
 from candidefit.fit.kernels import normal_equations
-from candidefit.fit.se_calibration import SE_CALIBRATION
 from candidefit.model.candide import CandideModel
 
 if TYPE_CHECKING:
@@ -23,6 +24,12 @@ if TYPE_CHECKING:
 
 __all__ = ["SE_CALIBRATION", "NormalMatrices", "calibration", "normal_matrices", "standard_errors", "raw_variances",
            "typical_ranges", "undetermined"]
+
+#: The calibration ``(a_j, b_j)`` per unit short id, by ``scheme/method``, read once from the package
+#: data file ``se_calibration.json`` (written by ``docs/scripts/se_coverage.py --calibrate``).
+SE_CALIBRATION: dict[str, dict[str, tuple[float, float]]] = {
+    key: {unit: (float(a), float(b)) for unit, (a, b) in units.items()}
+    for key, units in json.loads(files(__package__).joinpath("se_calibration.json").read_text("utf-8")).items()}
 
 
 @functools.lru_cache(maxsize=64)
