@@ -106,8 +106,9 @@ def test_ibug49():
         assert full.vertex_of(IBUG49_FROM_IBUG68[p49]) == v
     assert s.point_names[0] == IBUG68_NAMES[17]
     lm68 = np.arange(68 * 2, dtype=float).reshape(68, 2)
-    f49, v49 = s.select(lm68[list(IBUG49_FROM_IBUG68)])
-    f68, v68 = full.without_contour().select(lm68)
+    f49, v49 = lm68[list(IBUG49_FROM_IBUG68)][s.point_indices], s.vertex_indices
+    inner = full.without_contour()
+    f68, v68 = lm68[inner.point_indices], inner.vertex_indices
     keep = ~np.isin(v68, [88, 89])
     np.testing.assert_array_equal(f49, f68[keep])
     np.testing.assert_array_equal(v49, v68[keep])
@@ -121,31 +122,16 @@ def test_all_vertices(model):
     assert get_scheme("all", model) == s
 
 
-def test_select_and_without_contour():
+def test_without_contour():
     s = ibug68()
-    lm = np.random.default_rng(0).normal(size=(68, 2))
-    f, v = s.select(lm)
-    np.testing.assert_array_equal(f, lm[s.point_indices])
-    np.testing.assert_array_equal(v, s.vertex_indices)
-    fb, _ = s.select(np.stack([lm, lm + 1]))
-    assert fb.shape == (2, 50, 2)
-    np.testing.assert_array_equal(fb[1], lm[s.point_indices] + 1)
     nc = s.without_contour()
     assert len(nc) == 41 and not nc.contour.any() and nc.n_points == 68
-    with pytest.raises(InputError, match="68 landmarks"):
-        s.select(lm[:49])
+    np.testing.assert_array_equal(nc.point_indices, s.point_indices[~s.contour])
 
 
-def test_to_dict_round_trip():
-    for s in (ibug68(), ibug49(), muct68()):
-        d = json.loads(json.dumps(s.to_dict()))
-        assert d["n_pairs"] == len(s) and d["pairs"][0]["point"] == int(s.point_indices[0])
-        assert LandmarkScheme.from_dict(d) == s
-
-
-def test_edge_pairs_interpolate_points_and_unit_rows(model):
+def test_edge_pairs_interpolate_points_and_unit_rows(model, tmp_path):
     """A pair between two vertices: its model point is (1 − t)·v_a + t·v_b, its unit rows the same
-    mix, and it survives restricted / without_contour / to_dict; t = 0 is the plain vertex pair."""
+    mix, and it survives restricted / without_contour / a CSV file; t = 0 is the plain vertex pair."""
     s = LandmarkScheme("e", 4, [0, 1, 2, 3], [62, 53, 85, 10], [True, False, False, True],
                        edge_vertices=[62, 56, 8, 10], edge_t=[0.0, 0.25, 0.5, 0.0])
     assert s.has_edge_pairs and s.edge_t.tolist() == [0.0, 0.25, 0.5, 0.0]
@@ -160,9 +146,10 @@ def test_edge_pairs_interpolate_points_and_unit_rows(model):
     r = s.restricted(np.array([True, True, False, True]))
     assert r.edge_vertices.tolist() == [62, 56, 10] and r.edge_t.tolist() == [0.0, 0.25, 0.0]
     assert s.without_contour().edge_t.tolist() == [0.25, 0.5]
-    d = json.loads(json.dumps(s.to_dict()))
-    assert d["pairs"][1]["edge_vertex"] == 56 and "edge_t" not in d["pairs"][0]
-    assert LandmarkScheme.from_dict(d) == s
+    (tmp_path / "e.csv").write_text(scheme_csv_text(s))
+    back = read_scheme_csv(tmp_path / "e.csv", model)  # the same pairs (its names: empty, not None)
+    assert back.edge_vertices.tolist() == s.edge_vertices.tolist() and back.edge_t.tolist() == s.edge_t.tolist()
+    assert back.contour.tolist() == s.contour.tolist() and back.vertex_indices.tolist() == s.vertex_indices.tolist()
     plain = LandmarkScheme("e", 4, [0, 1, 2, 3], [62, 53, 85, 10], [True, False, False, True])
     assert s != plain and not plain.has_edge_pairs and plain.edge_vertices.tolist() == [62, 53, 85, 10]
     # all weights 0: the same scheme (and fingerprint) as the plain one

@@ -159,16 +159,6 @@ class LandmarkScheme:
         """Number of (point, vertex) pairs, ``|I|``."""
         return len(self)
 
-    def select(self, landmarks):
-        """``(landmarks[..., point_indices, :], vertex_indices)``: the feature points of the pairs (in
-        pair order) and their vertices; InputError if ``landmarks`` does not hold ``n_points`` points.
-        """
-        lm = np.asarray(landmarks, dtype=np.float64)
-        if lm.ndim < 2 or lm.shape[-2] != self.n_points:
-            raise InputError(f"scheme {self.name!r} expects {self.n_points} landmarks, "
-                             f"got an array of shape {lm.shape}")
-        return lm[..., self.point_indices, :], self.vertex_indices.copy()
-
     def without_contour(self) -> LandmarkScheme:
         """The same scheme without the face-outline (contour) pairs."""
         return self._pairs(~self.contour, f"{self.name}-nocontour")
@@ -193,34 +183,6 @@ class LandmarkScheme:
         """The vertex paired with feature point ``point``, or None if it has none."""
         hit = np.flatnonzero(self.point_indices == point)
         return int(self.vertex_indices[hit[0]]) if hit.size else None
-
-    def to_dict(self) -> dict:
-        """Plain-data (JSON-serialisable) form; :meth:`from_dict` inverts it."""
-        pairs = []
-        for p, v, c, v2, t in zip(self.point_indices.tolist(), self.vertex_indices.tolist(), self.contour.tolist(),
-                                  self.edge_vertices.tolist(), self.edge_t.tolist(), strict=True):
-            item = {"point": p, "vertex": v, "contour": bool(c)}
-            if t:
-                item["edge_vertex"], item["edge_t"] = v2, t
-            if self.point_names is not None:
-                item["name"] = self.point_names[p]
-            pairs.append(item)
-        return {
-            "name": self.name,
-            "n_points": self.n_points,
-            "n_pairs": len(self),
-            "pairs": pairs,
-            "point_names": None if self.point_names is None else list(self.point_names),
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> LandmarkScheme:
-        """Inverse of :meth:`to_dict`."""
-        pairs = d["pairs"]
-        return cls(d["name"], d["n_points"], [q["point"] for q in pairs], [q["vertex"] for q in pairs],
-                   [bool(q.get("contour", False)) for q in pairs],
-                   None if d.get("point_names") is None else tuple(d["point_names"]),
-                   [q.get("edge_vertex", q["vertex"]) for q in pairs], [q.get("edge_t", 0.0) for q in pairs])
 
     @cached_property
     def fingerprint(self) -> str:
