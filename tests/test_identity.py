@@ -88,7 +88,8 @@ def test_scheme_identity_counts_the_name_and_every_pair():
     fewer = np.ones(68, bool)
     fewer[36] = False
     assert a.restricted(fewer) != a and len(a.restricted(fewer)) == len(a) - 1
-    assert LandmarkScheme.from_dict(a.to_dict()) == a
+    assert LandmarkScheme(a.name, a.n_points, a.point_indices.tolist(), a.vertex_indices.tolist(), a.contour.tolist(),
+                          list(a.point_names)) == a  # rebuilt from plain lists
     assert a != "ibug68" and a.__eq__(3) is NotImplemented
 
 
