@@ -228,9 +228,8 @@ def head_pose(result: FitResult) -> tuple[FitPose | None, tuple[FitWarning, ...]
     A calibrated pinhole camera is its own pose. Otherwise the scaled-orthographic pose of the
     fitted face without expression at the non-contour feature points
     (:func:`candidefit.geometry.head_pose.head_pose`), lifted to a pinhole camera with the given
-    focal length, else ``max(width, height)``, the principal point at the image centre. A general
-    projective camera's RQ decomposition is no head pose: its 11 degrees of freedom absorb shape
-    and can mirror depth.
+    focal length, else ``max(width, height)``, the principal point at the image centre (why not the
+    projective camera's RQ decomposition: docs/estimator.md, "Cameras and head pose").
     """
     numeric: list[str] = []
     pose, error = _estimated_pose(result, numeric)

@@ -282,29 +282,10 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
 
 
 def fit_person(fitter: Fitter, items) -> PersonFit:
-    """Fit several images of one person with one shared shape (the module's alternation).
-
-    Parameters
-    ----------
-    fitter : Fitter
-        Its model, method and options fit every view.
-    items : iterable
-        :class:`PersonView` objects, ``(landmarks, image_size[, scheme])`` tuples or landmark
-        arrays, all of one person.
-
-    Returns
-    -------
-    PersonFit
-
-    Raises
-    ------
-    InputError
-        No view given, or none could be fitted (``param='items'``).
-
-    Warns
-    -----
-    UserWarning
-        Once per view left out of the shared shape, naming it and why.
+    """Fit several images of one person with one shared shape (the module's alternation), each view
+    with ``fitter``'s model, method and options: :meth:`Fitter.fit_person
+    <candidefit.fit.fitter.Fitter.fit_person>` (``items`` as there). InputError (``param='items'``)
+    when no view is given or none can be fitted; a UserWarning per view left out, naming it and why.
 
     Examples
     --------
