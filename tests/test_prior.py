@@ -9,11 +9,15 @@ from candidefit.fit.prior import (
     TopologyPrior,
     e_flip,
     e_flipw,
-    make_prior,
     topology_prior,
     triangle_areas,
     triangle_normals,
 )
+
+
+def _term(name, v_bar, triangles, **params):
+    """The prior term ``name`` of the neutral mesh ``v_bar``, ``triangles``."""
+    return TopologyPrior.from_basis(v_bar, triangles, np.zeros((v_bar.size, 1))).term(name, **params)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +66,7 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
 
     fitter = Fitter(model, "ibug68", prior=name)
     setup = fitter.setup()
-    own = make_prior(name, model.vertices, model.triangles).weights  # the term of that name
+    own = _term(name, model.vertices, model.triangles).weights  # the term of that name
     assert fitter.term.name == name and np.allclose(fitter.term.weights[0], own[0], rtol=1e-12)
     assert fitter.term.weights[1:] == own[1:]
     term = setup.prior.term(name, angle_deg=30.0)
@@ -96,7 +100,7 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
 
 
 def test_normals_term_is_eq9(model, prior):
-    term = make_prior("normals", model.vertices, model.triangles)
+    term = _term("normals", model.vertices, model.triangles)
     p = np.random.default_rng(4).normal(0, 0.1, 79)
     assert term.value(*prior.edges(p)) == pytest.approx(prior.value(p), rel=1e-12)
     assert term.n_flipped(*prior.edges(p)) == prior.measures(p)[1]
@@ -105,7 +109,7 @@ def test_normals_term_is_eq9(model, prior):
 def test_turn_hinge_is_zero_below_its_angle_and_quadratic_past_it():
     V = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
     T = np.array([[0, 1, 2]])
-    term = make_prior("turn-hinge", V, T, angle_deg=60.0)
+    term = _term("turn-hinge", V, T, angle_deg=60.0)
     e1 = np.array([[1.0, 0, 0]])
 
     def tilted(deg):  # the triangle rotated about its x edge by deg degrees
@@ -119,7 +123,7 @@ def test_turn_hinge_is_zero_below_its_angle_and_quadratic_past_it():
 
 
 def test_area_normals_weights_average_one(model):
-    term = make_prior("area-normals", model.vertices, model.triangles)
+    term = _term("area-normals", model.vertices, model.triangles)
     assert np.mean(term.weights[0] ** 2) == pytest.approx(1.0)
     assert term.value(*TopologyPrior.from_basis(model.vertices, model.triangles,
                                                 np.hstack([model.S, model.A])).edges(np.zeros(79))) \

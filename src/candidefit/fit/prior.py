@@ -23,7 +23,6 @@ __all__ = [
     "e_flipw",
     "PriorTerm",
     "PRIORS",
-    "make_prior",
     "unit_normals_from_edges",
 ]
 
@@ -101,19 +100,19 @@ class TopologyPrior:
         object.__setattr__(self, "columns", triangle_columns(self.de1, self.de2, np.arange(K), np.arange(T)))
 
     def term(self, name: str, **params) -> PriorTerm:
-        """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh, without
-        recomputing its normals and areas (see :func:`make_prior` for ``params``)."""
-        return _build_prior(name, self.n_bar, self.area_bar, params)
+        """The prior term ``name`` (a key of :data:`PRIORS`) of this neutral mesh; ``params`` that
+        the term takes (e.g. ``angle_deg`` of ``turn-hinge``) and are not None go to it, the others
+        are ignored."""
+        weights = PRIORS[name]
+        takes = inspect.signature(weights).parameters
+        kw = {k: v for k, v in params.items() if k in takes and k not in ("n_bar", "area_bar") and v is not None}
+        return PriorTerm(name, self.n_bar, weights(self.n_bar, self.area_bar, **kw))
 
     def edges(self, p: np.ndarray):
         """Edges of the deformed triangles for parameters ``p`` (K,) (the compiled
         :func:`candidefit.fit.kernels.edges_at`, over :attr:`columns`)."""
         c = self.columns
         return edges_at(self.e1_bar, self.e2_bar, c.tri, c.ptr, c.cols, c.de, np.ascontiguousarray(p, dtype=float))
-
-    def residuals(self, p: np.ndarray) -> np.ndarray:
-        """``n(T̂_k) − n(T̄_k)`` for all k (Eq. 9's residuals), flattened (3T,)."""
-        return self.term("normals").residuals(*self.edges(p))
 
     def measures(self, p: np.ndarray) -> tuple[float, int, float]:
         """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts, the
@@ -205,17 +204,3 @@ def _normals_hinge(n_bar, area_bar, angle_deg: float = 85.0, hinge_weight: float
 PRIORS: dict[str, Callable[..., tuple[np.ndarray, float, float]]] = {
     "normals": _normals, "area-normals": _area_normals, "turn-hinge": _turn_hinge, "normals-hinge": _normals_hinge}
 
-
-def make_prior(name: str, v_bar: np.ndarray, triangles: np.ndarray, **params) -> PriorTerm:
-    """The prior term ``name`` (a key of :data:`PRIORS`) for the neutral mesh ``v_bar``.
-
-    ``params`` that the term takes (e.g. ``angle_deg`` of ``turn-hinge``) and are not None go to
-    it; the others are ignored."""
-    return _build_prior(name, triangle_normals(v_bar, triangles), triangle_areas(v_bar, triangles), params)
-
-
-def _build_prior(name: str, n_bar: np.ndarray, area_bar: np.ndarray, params: dict) -> PriorTerm:
-    weights = PRIORS[name]
-    takes = inspect.signature(weights).parameters
-    kw = {k: v for k, v in params.items() if k in takes and k not in ("n_bar", "area_bar") and v is not None}
-    return PriorTerm(name, n_bar, weights(np.asarray(n_bar), np.asarray(area_bar, dtype=float), **kw))
