@@ -290,9 +290,9 @@ class Fitter:
             for lib, n in changed:
                 lib.set_num_threads(n)
 
-    def setup(self, fixed_shape: bool = False) -> FitSetup:
-        """The precomputed setup (with the shape held fixed: made at its first use)."""
-        return self._prepared_for(fixed_shape).setup
+    def setup(self) -> FitSetup:
+        """The precomputed setup (of the fits with the shape estimated)."""
+        return self._prepared_for(False).setup
 
     def _prepared_for(self, fixed_shape: bool) -> _Prepared:
         """What every fit of :meth:`setup` ``(fixed_shape)`` shares (made at its first use)."""

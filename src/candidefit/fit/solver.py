@@ -51,10 +51,10 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, ridge: np.ndarray | None = None, contour: bool = False,
+                 prior: PriorTerm, *, ridge: np.ndarray | None = None, contour: bool = False,
                  rho: float | None = None):
         self.setup = setup
-        self.term = prior if prior is not None else setup.prior.term("normals")
+        self.term = prior
         self.f = np.ascontiguousarray(f, dtype=float)
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
