@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from contextlib import closing, contextmanager
+from contextlib import closing, contextmanager, suppress
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
@@ -667,19 +667,14 @@ class _Prepared:
 # fit_many's workers
 # ------------------------------------------------------------------------------------------
 
-def _warm_landmarks(scheme: LandmarkScheme, model: CandideModel) -> np.ndarray:
-    """The warm-up face of :meth:`Fitter.start_workers`: the mean face seen from the front in 640 x 480."""
-    f = np.full((scheme.n_points, 2), np.nan)
-    f[scheme.point_indices] = [320.0, 240.0] + 150.0 * model.vertices[scheme.vertex_indices, :2] * [1.0, -1.0]
-    return f
-
-
 def _warm_up(fitter: Fitter) -> None:
-    """One fit of :func:`_warm_landmarks` (a face the scheme cannot fit is skipped)."""
-    try:
-        fitter.fit(_warm_landmarks(fitter.scheme, fitter.model), image_size=(640, 480))
-    except InputError:
-        pass
+    """The warm-up of :meth:`Fitter.start_workers`: one fit of the mean face seen from the front in
+    640 x 480 (a face the scheme cannot fit is skipped)."""
+    scheme = fitter.scheme
+    f = np.full((scheme.n_points, 2), np.nan)
+    f[scheme.point_indices] = [320.0, 240.0] + 150.0 * fitter.model.vertices[scheme.vertex_indices, :2] * [1.0, -1.0]
+    with suppress(InputError):
+        fitter.fit(f, image_size=(640, 480))
 
 
 def _fit_chunk(fitter: Fitter, items: list) -> list[_Outcome | InputError]:
