@@ -51,10 +51,10 @@ class _Solver:
     """
 
     def __init__(self, setup: FitSetup, f: np.ndarray, lambda_t: float, corr: _Corr, camera, p,
-                 prior: PriorTerm | None = None, *, ridge: np.ndarray | None = None, contour: bool = False,
+                 prior: PriorTerm, *, ridge: np.ndarray | None = None, contour: bool = False,
                  rho: float | None = None):
         self.setup = setup
-        self.term = prior if prior is not None else setup.prior.term("normals")
+        self.term = prior
         self.f = np.ascontiguousarray(f, dtype=float)
         self.lam = float(lambda_t) if setup.method.prior else 0.0
         self.corr = corr
@@ -66,12 +66,8 @@ class _Solver:
         self.mu = _MU0
         self.last_cost = float("nan")
         self._prior_args = self.term.arrays(setup.prior_columns)  # the prior as the kernels take it
-        #: the ridge's weights ρ_j per free parameter and the values it pulls to (None: no ridge)
-        self.ridge: tuple[np.ndarray, np.ndarray] | None = None
-        if ridge is not None and setup.method.prior:
-            self.ridge = (np.ascontiguousarray(ridge, dtype=float), np.zeros(setup.free.size))
-        #: the ridge as the fused kernel takes it (empty arrays: none)
-        self._ridge_args = self.ridge if self.ridge is not None else (np.zeros(0), np.zeros(0))
+        #: the ridge's weights ρ_j per free parameter (empty: no ridge)
+        self.ridge = np.ascontiguousarray(ridge if ridge is not None and setup.method.prior else [], dtype=float)
         idx, ov, E, allowed, v_bar_o, basis_o = setup.contour_candidates
         #: the dynamic contour (:meth:`rematch_contour`) as the kernels take it, or None
         self.contour = (tuple(Contour(np.ascontiguousarray(self.f[idx]), E, allowed, ov, idx))
@@ -110,7 +106,7 @@ class _Solver:
 
     def ridge_value(self, p_free: np.ndarray) -> float:
         """The ridge ``Σ_j ρ_j·p_j²`` at the free parameters ``p_free`` (0 without ridge)."""
-        return shape_ridge_value(p_free, *self.ridge) if self.ridge is not None else 0.0
+        return shape_ridge_value(p_free, self.ridge) if self.ridge.size else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
         """Put the solver back at a saved state: camera, parameters and correspondences (copied
@@ -131,14 +127,14 @@ class _Solver:
         parameters and edges are unchanged."""
         setup, corr = self.setup, self.corr
         interpolate_rows(rows, corr.i0, corr.i1, corr.t, self._free_basis, self.p[setup.free], self.points())
-        if self.has_fixed:
-            self.X[rows] += self.fixed_offset(corr.i0[rows], corr.i1[rows], corr.t[rows, None])
+        self._add_fixed(rows)
 
-    def fixed_offset(self, i0, i1, t) -> np.ndarray:
-        """Displacement (n, 3) of correspondence points by the parameters that are not estimated
-        (held at their start values, e.g. a fixed shape; used when :attr:`has_fixed`)."""
-        b = self.setup.basis
-        return ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
+    def _add_fixed(self, rows: np.ndarray) -> None:
+        """Move the model points ``rows`` by the parameters that are not estimated (held at their
+        start values, e.g. a fixed shape; none unless :attr:`has_fixed`)."""
+        if self.has_fixed:
+            b, i0, i1, t = self.setup.basis, self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows, None]
+            self.X[rows] += ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
@@ -170,9 +166,9 @@ class _Solver:
         L = self._basis
         if L is not None:
             J_params = (J_params.reshape(-1, L.shape[0]) @ L).reshape(J_params.shape)  # one product
-        H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self._ridge_args, self.mu,
+        H, g, c, *first = linearized_step((x, J_points, J_params), self.f, lam, self.ridge, self.mu,
                                           blocks, nc, at)
-        p_free = p[setup.free] if self.ridge is not None else None
+        p_free = p[setup.free] if self.ridge.size else None
         if cost is None:
             cost = c + lam * self.g_value if lam else c  # the prior over all triangles
         self._x2 = None
@@ -220,8 +216,5 @@ class _Solver:
         moved = rematch_contour(self.contour, x2, (corr.i0, corr.i1, corr.t), self._free_basis,
                                 self.p[setup.free], self.points())
         self._x2 = None
-        if not moved.size:
-            return False
-        if self.has_fixed:
-            self.X[moved] += self.fixed_offset(corr.i0[moved], corr.i1[moved], corr.t[moved, None])
-        return True
+        self._add_fixed(moved)
+        return bool(moved.size)
