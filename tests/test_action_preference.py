@@ -20,7 +20,7 @@ def _problem(model, experiment, k=2):
 
     fitter = Fitter(model, "ibug68", experiment=experiment)
     _, fs = benchmark_faces(model, 3, 0)
-    return fitter, fs[k], fitter._problem(fs[k], IMAGE_SIZE, None, None)[1]
+    return fitter, fs[k], fitter._problem(fs[k], IMAGE_SIZE, None, None)
 
 
 def _lam(f, lam):
@@ -44,7 +44,7 @@ def test_weights_are_lambda_times_squared_displacements_on_the_faps(model):
     want, is_fap = _fap_weights(model, pb, _lam(f, 100.0))
     np.testing.assert_allclose(pb.ridge_weights(), want, rtol=1e-13)
     assert np.count_nonzero(want) == np.count_nonzero(is_fap) > 20
-    held = replace(pb, setup=fitter._prepared_for(True).setup)  # the tracking's held shape
+    held = replace(pb, setup=fitter.setup(True))  # the tracking's held shape
     assert held.setup.free.size < pb.setup.free.size
     np.testing.assert_allclose(held.ridge_weights(), _fap_weights(model, held, _lam(f, 100.0))[0], rtol=1e-13)
     _, _, both = _problem(model, Experiment(lambda_a=100.0, lambda_s=50.0))

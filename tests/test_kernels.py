@@ -294,7 +294,7 @@ def _solver_at(fitter, seed):
     from candidefit.fit.procedures import _start
 
     _, faces = benchmark_faces(fitter.model, seed + 1, 0)
-    _, problem = fitter._problem(faces[seed], IMAGE_SIZE, None, None)
+    problem = fitter._problem(faces[seed], IMAGE_SIZE, None, None)
     return _start(problem, rematch=True)[0]
 
 

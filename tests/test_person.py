@@ -90,7 +90,7 @@ def test_the_shape_steps_normal_equations_are_the_costs_gradient(model, fitter, 
     from candidefit.fit.person import _solve, _ViewTerms, shape_step
 
     _, views = synthetic_person(generator, 2, n=4)
-    starts = [_solve(fitter, fitter._problem(lm, size, None, None)[1]) for lm, size in views]
+    starts = [_solve(fitter, fitter._problem(lm, size, None, None)) for lm, size in views]
     cols = fitter.setup().free[fitter.setup().free < model.n_shape_units]
     terms = [_ViewTerms(fitter, st, cols, 0.25) for st in starts]
     s0 = np.mean([st.p[cols] for st in starts], axis=0)

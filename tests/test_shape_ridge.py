@@ -34,7 +34,7 @@ def test_solver_ridge_is_its_finite_difference_gradient(model):
     ks = model.n_shape_units
     fitter = Fitter(model, "ibug68", experiment=Experiment(lambda_s=800.0))
     _, fs = benchmark_faces(model, 3, 0)
-    _, problem = fitter._problem(fs[2], IMAGE_SIZE, None, None)
+    problem = fitter._problem(fs[2], IMAGE_SIZE, None, None)
     solver = _start(problem, rematch=True)[0]
     rho = solver.ridge
     free = solver.setup.free

@@ -11,21 +11,20 @@ import sys
 import time
 from collections.abc import Generator, Iterable
 from contextlib import closing, contextmanager, suppress
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit import checks
-from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, merge_options
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
-from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
+from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
-from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors, typical_ranges, undetermined
+from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors
 from candidefit.geometry.cameras import Camera, camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
@@ -213,13 +212,13 @@ SETUP_CACHE_SIZE = 8
 
 @functools.lru_cache(maxsize=SETUP_CACHE_SIZE)
 def shared_precomputation(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
-                          fix_shape: bool, tied: bool = True) -> _Prepared:
-    """The :class:`~candidefit.fit.setup.FitSetup` and what every fit with it shares
-    (:class:`_Prepared`), cached by content for the :data:`SETUP_CACHE_SIZE` most recently used
-    arguments; ``tied``: the units the scheme cannot tell apart held at 0 (:mod:`candidefit.fit.ties`).
+                          fix_shape: bool, tied: bool = True) -> FitSetup:
+    """The :class:`~candidefit.fit.setup.FitSetup` of :func:`~candidefit.fit.setup.prepare`, cached
+    by content for the :data:`SETUP_CACHE_SIZE` most recently used arguments; ``tied``: the units
+    the scheme cannot tell apart held at 0 (:mod:`candidefit.fit.ties`).
     """
     excluded = tuple(unit_ties(model, scheme).tied) if tied else ()
-    return _Prepared.of(options, prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded))
+    return prepare(model, scheme, options, fix_shape=fix_shape, excluded_a=excluded)
 
 
 @functools.lru_cache(maxsize=1)
@@ -264,7 +263,7 @@ class Fitter:
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
         self._preferred_against = _action_preference_mask(model, self.experiment)
-        self._prepared: dict[bool, _Prepared] = {}
+        self._setups: dict[bool, FitSetup] = {}
         setup = self.setup()
         self.method = setup.method
         self.term = setup.prior.term(self.options.prior, hinge_weight=self.experiment.hinge_weight)
@@ -290,17 +289,14 @@ class Fitter:
             for lib, n in changed:
                 lib.set_num_threads(n)
 
-    def setup(self) -> FitSetup:
-        """The precomputed setup (of the fits with the shape estimated)."""
-        return self._prepared_for(False).setup
-
-    def _prepared_for(self, fixed_shape: bool) -> _Prepared:
-        """What every fit of :meth:`setup` ``(fixed_shape)`` shares (made at its first use)."""
-        prep = self._prepared.get(fixed_shape)
-        if prep is None:
-            prep = self._prepared[fixed_shape] = shared_precomputation(self.model, self.scheme, self.options,
-                                                                       fixed_shape, not self.experiment.untied_units)
-        return prep
+    def setup(self, fixed_shape: bool = False) -> FitSetup:
+        """The precomputed setup of the fits with the shape estimated (or held: ``fixed_shape``),
+        made at its first use."""
+        setup = self._setups.get(fixed_shape)
+        if setup is None:
+            setup = self._setups[fixed_shape] = shared_precomputation(self.model, self.scheme, self.options,
+                                                                      fixed_shape, not self.experiment.untied_units)
+        return setup
 
     # ------------------------------------------------------------------------------------------
     def fit(self, landmarks, image_size: tuple[int, int] | None = None, initial: InitialPoint | None = None,
@@ -310,10 +306,10 @@ class Fitter:
         """
         t_start = time.perf_counter()
         fitter = self._for_points(landmarks)
-        prep, problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
+        problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
             outcome = fitter._solve(problem, t_start)
-        return prep.result(problem.f, outcome.image_size, outcome)
+        return problem.setup.result(problem.f, outcome.image_size, outcome)
 
     def _for_points(self, landmarks) -> Fitter:
         """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
@@ -412,16 +408,16 @@ class Fitter:
                         bad[i] = outcome
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
-                    prep = self._for_points(items[i][0])._prepared_for(False)
-                    f = _real_array(items[i][0], "landmarks")[prep.setup.point_indices]
-                    results[i] = prep.result(f, outcome.image_size, outcome)
+                    setup = self._for_points(items[i][0]).setup()
+                    f = _real_array(items[i][0], "landmarks")[setup.point_indices]
+                    results[i] = setup.result(f, outcome.image_size, outcome)
         if bad:
             k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
             raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
         return results
 
     # the skeleton ---------------------------------------------------------------------------
-    def _problem(self, landmarks, image_size, initial, fixed_shape) -> tuple[_Prepared, Problem]:
+    def _problem(self, landmarks, image_size, initial, fixed_shape) -> Problem:
         """Validate one fit's input and prepare its :class:`Problem` (``self``: the Fitter of the points
         given, :meth:`_for_points`, so that every paired point is finite)."""
         model, options = self.model, self.options
@@ -432,21 +428,22 @@ class Fitter:
             fixed_shape = _real_array(fixed_shape, "fixed_shape")
             if fixed_shape.shape != (model.n_shape_units,) or not np.all(np.isfinite(fixed_shape)):
                 raise InputError(f"fixed_shape must be {model.n_shape_units} finite numbers", param="fixed_shape")
-        prep = self._prepared_for(fixed_shape is not None)
-        setup = prep.setup
-        f = f_all[setup.point_indices]
-        if prep.too_few is not None:
-            raise InputError(prep.too_few, param="landmarks")
+        setup, kind = self.setup(fixed_shape is not None), self.kind
+        f, n, camera = f_all[setup.point_indices], setup.point_indices.size, camera_class(kind)
+        if n < camera.min_points:
+            raise InputError(f"{n} feature points with model vertices; the {kind} camera needs at least "
+                             f"{camera.min_points}", param="landmarks")
         rho = _check_spread(f, setup.point_indices)
-        if prep.planar is not None:
-            raise InputError(prep.planar, param="scheme")
+        if camera.needs_3d_points and not setup.spans_3d:
+            raise InputError(f"the model vertices of the {n} feature points lie on one plane; the {kind} camera "
+                             "cannot be estimated from them", param="scheme")
         # the start: zeros, the warm start's parameters (and camera, when of this kind), a fixed shape
         p0 = np.zeros(setup.basis.shape[2])
         camera0 = None
         if initial is not None:
             p0[:setup.n_shape] = initial.parameters.s
             p0[setup.n_shape:] = initial.parameters.a
-            p0[~prep.free_mask] = 0.0
+            p0[~setup.free_mask] = 0.0
             if getattr(initial.camera, "kind", None) == self.kind:
                 camera0 = initial.camera
         if fixed_shape is not None:
@@ -457,7 +454,7 @@ class Fitter:
             given = f_all if np.isfinite(f_all).all() else f_all[np.isfinite(f_all).all(axis=1)]
             lam, lam_s, lam_a = (effective_lambda(given, w, options.scale_invariant) if w else 0.0
                                  for w in (options.lambda_t, self.experiment.lambda_s, self.experiment.lambda_a))
-        return prep, Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
+        return Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
                              self.experiment.lambda_floor, rho, lam_a, self._preferred_against)
 
     def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
@@ -585,84 +582,6 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
-@dataclass(frozen=True, eq=False)
-class _Prepared:
-    """What every fit of one Fitter and setup shares, worked out once (the camera's checks of the
-    points, the results' names and subsets); :meth:`result` makes a :class:`FitResult`."""
-
-    setup: FitSetup
-    options: FitOptions
-    free_mask: np.ndarray
-    too_few: str | None
-    planar: str | None
-    method_name: str
-    lambda_t: float
-    unit_indices: dict
-
-    @classmethod
-    def of(cls, options: FitOptions, setup: FitSetup) -> _Prepared:
-        """The shared part of the fits with ``setup`` and ``options`` (validated)."""
-        method, kind = setup.method, options.camera_kind
-        camera = camera_class(kind)
-        n = setup.point_indices.size
-        too_few = (None if n >= camera.min_points else
-                   f"{n} feature points with model vertices; the {kind} camera needs at least {camera.min_points}")
-        planar = (f"the model vertices of the {n} feature points lie on one plane; the {kind} camera cannot be "
-                  "estimated from them") if camera.needs_3d_points and not setup.spans_3d else None
-        ks = setup.n_shape
-        free_mask = np.isin(np.arange(setup.basis.shape[2]), setup.free)
-        indices = dict(
-            estimated_shape=tuple(int(i) for i in setup.free if i < ks),
-            estimated_animation=tuple(int(i) - ks for i in setup.free if i >= ks),
-            non_estimable_shape=setup.shape_split.non_estimable,
-            non_estimable_animation=setup.non_estimable_animation,
-            shape_subsets=setup.shape_split.subsets,
-            animation_subsets=setup.animation_split.subsets)
-        name = method.name if options.camera in (None, method.camera) else f"{method.name}[{kind}]"
-        return cls(setup, options, free_mask, too_few, planar, name, options.lambda_t if method.prior else 0.0,
-                   indices)
-
-    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
-        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
-        that computed ``out``."""
-        ks, p, mse, se, model = self.setup.n_shape, out.p, out.mse, out.standard_errors, self.setup.model
-        parameters = FitParameters.for_model(model, p[:ks].copy(), p[ks:].copy(), **self.unit_indices, se=se,
-                                             undetermined=self.undetermined(se))
-        diagnostics = FitDiagnostics(
-            mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
-            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
-            iterations=out.iterations, converged=out.converged, time_s=out.time_s,
-            lambda_t=self.lambda_t, lambda_t_effective=out.lambda_used, lambda_c=self.options.lambda_c,
-            contour=self.options.contour)
-        v_hat = model.deform(p[:ks], p[ks:])  # Eq. 1
-        mesh = FitMesh(v_hat=v_hat, triangles=model.triangles,
-                       model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
-                       landmark_indices=self.setup.point_indices.copy(), rigid_points=self.rigid_points(p[:ks]))
-        result = FitResult(method=self.method_name, camera=out.camera, parameters=parameters,
-                           diagnostics=diagnostics, mesh=mesh, warnings=out.warnings, image_size=image_size,
-                           focal_length=self.options.focal_length, options=self.options)
-        return with_head_pose(result)
-
-    @functools.cached_property
-    def ranges(self) -> np.ndarray:
-        """The units' typical ranges (:func:`candidefit.fit.uncertainty.typical_ranges`)."""
-        return typical_ranges(self.setup.model)
-
-    def undetermined(self, se: np.ndarray | None) -> tuple[str, ...]:
-        """The short ids of the units not determined for this face (:func:`candidefit.fit.uncertainty.undetermined`)."""
-        if se is None:
-            return ()
-        ids = self.setup.model.shape_unit_ids + self.setup.model.animation_unit_ids
-        return tuple(ids[i] for i in undetermined(se, self.ranges))
-
-    def rigid_points(self, s: np.ndarray) -> np.ndarray:
-        """The head pose's points (``FitMesh.rigid_points``): ``v̄ + S·s`` (Eq. 1 with ``a = 0``) at
-        each feature point, NaN on the contour points (docs/estimator.md, "Head pose")."""
-        X = self.setup.scheme.pair_points(self.setup.model.deform(s))
-        X[self.setup.contour] = np.nan
-        return X
-
-
 # ------------------------------------------------------------------------------------------
 # fit_many's workers
 # ------------------------------------------------------------------------------------------
@@ -685,7 +604,7 @@ def _fit_chunk(fitter: Fitter, items: list) -> list[_Outcome | InputError]:
         t_start = time.perf_counter()
         try:
             one = fitter._for_points(landmarks)
-            out.append(one._solve(one._problem(landmarks, image_size, None, None)[1], t_start))
+            out.append(one._solve(one._problem(landmarks, image_size, None, None), t_start))
         except InputError as exc:
             out.append(exc)
     return out

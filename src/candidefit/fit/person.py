@@ -236,17 +236,17 @@ def _checked(fitter: Fitter, start: _Start) -> _Start:
 
 def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
     """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter._prepared_for(fixed_shape).result(start.problem.f, start.outcome.image_size, start.outcome)
+    return fitter.setup(fixed_shape).result(start.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
     """``Fitter.fit(landmarks, fixed_shape=shape)`` warm started from the view's own fit (pose
     and expression free), its input not validated again; its result not yet made."""
-    prep = fitter._prepared_for(True)
+    setup = fitter.setup(True)
     p0 = start.p.copy()
-    p0[~prep.free_mask] = 0.0
+    p0[~setup.free_mask] = 0.0
     p0[:len(shape)] = shape
-    return _solve(fitter, replace(start.problem, setup=prep.setup, p0=p0, camera0=start.outcome.camera))
+    return _solve(fitter, replace(start.problem, setup=setup, p0=p0, camera0=start.outcome.camera))
 
 
 def _bad_reason(start: _Start) -> str | None:
@@ -268,7 +268,7 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
             if isinstance(fitter, InputError):
                 raise fitter
             fitter = fitters[k] = fitter._for_points(view.landmarks)
-            problem = fitter._problem(view.landmarks, view.image_size, None, None)[1]
+            problem = fitter._problem(view.landmarks, view.image_size, None, None)
         except InputError as exc:
             starts.append(None)
             left_out[k] = f"bad input: {exc}"

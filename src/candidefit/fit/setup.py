@@ -3,19 +3,27 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from candidefit.fit.camera_step import with_head_pose
 from candidefit.fit.contour import ContourCandidates, _contour_candidates
 from candidefit.fit.kernels import TriangleColumns, triangle_columns, vertex_columns
 from candidefit.fit.options import A6_UNITS, FitOptions, Method, get_method
 from candidefit.fit.prior import TopologyPrior
+from candidefit.fit.result import FitDiagnostics, FitMesh, FitParameters, FitResult
 from candidefit.fit.schemes import LandmarkScheme, check_scheme_vertices
 from candidefit.fit.subsets import SubsetSplit, split_parameters
+from candidefit.fit.uncertainty import typical_ranges, undetermined
 from candidefit.model.candide import CandideModel
 from candidefit.model.outline import jaw_outline_edges
+
+if TYPE_CHECKING:
+    from candidefit.fit.fitter import _Outcome
 
 __all__ = [
     "FitSetup",
@@ -29,11 +37,11 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class FitSetup:
-    """What a fit needs that depends only on the model, the scheme and the method (made once per
+    """What a fit needs that depends only on the model, the scheme and the options (made once per
     Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
     parameters estimated together (``block_local``: as positions in ``free``), the scheme's pairs
     after the contour treatment, the jaw ``outline_edges``, and the kernels' precomputation
-    (keyword-only fields).
+    (keyword-only fields); :meth:`result` makes a fit's :class:`FitResult`.
     """
 
     model: CandideModel
@@ -63,6 +71,7 @@ class FitSetup:
     block_columns: dict = field(kw_only=True, default_factory=dict)
     edge_vertices: np.ndarray = field(kw_only=True)
     edge_t: np.ndarray = field(kw_only=True)
+    options: FitOptions = field(kw_only=True)
 
     def columns(self, nc: int, block: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """:attr:`block_local` (or only its block ``block``) with ``nc`` camera columns first in
@@ -91,6 +100,53 @@ class FitSetup:
         """Animation units not estimated (not estimable, or not among the method's units)."""
         est = set(self.animation_split.estimable)
         return tuple(i for i in range(self.model.n_animation_units) if i not in est)
+
+    @cached_property
+    def free_mask(self) -> np.ndarray:
+        """Whether each parameter ``[s, a]`` is estimated (a mask over ``free``'s range)."""
+        return np.isin(np.arange(self.basis.shape[2]), self.free)
+
+    @cached_property
+    def _result_parts(self) -> tuple[str, dict, np.ndarray]:
+        """The results' method name, subsets of the units and the units' typical ranges
+        (:func:`candidefit.fit.uncertainty.typical_ranges`), made once per setup."""
+        ks, kind, method = self.n_shape, self.options.camera_kind, self.method
+        name = method.name if self.options.camera in (None, method.camera) else f"{method.name}[{kind}]"
+        indices = dict(
+            estimated_shape=tuple(int(i) for i in self.free if i < ks),
+            estimated_animation=tuple(int(i) - ks for i in self.free if i >= ks),
+            non_estimable_shape=self.shape_split.non_estimable,
+            non_estimable_animation=self.non_estimable_animation,
+            shape_subsets=self.shape_split.subsets,
+            animation_subsets=self.animation_split.subsets)
+        return name, indices, typical_ranges(self.model)
+
+    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
+        """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
+        that computed ``out``."""
+        ks, p, mse, se, model, options = self.n_shape, out.p, out.mse, out.standard_errors, self.model, self.options
+        name, indices, ranges = self._result_parts
+        ids = model.shape_unit_ids + model.animation_unit_ids
+        lost = () if se is None else tuple(ids[i] for i in undetermined(se, ranges))
+        parameters = FitParameters.for_model(model, p[:ks].copy(), p[ks:].copy(), **indices, se=se,
+                                             undetermined=lost)
+        diagnostics = FitDiagnostics(
+            mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
+            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
+            iterations=out.iterations, converged=out.converged, time_s=out.time_s,
+            lambda_t=options.lambda_t if self.method.prior else 0.0, lambda_t_effective=out.lambda_used,
+            lambda_c=options.lambda_c, contour=options.contour)
+        # the head pose's points: v̄ + S·s (Eq. 1 with a = 0) at each feature point, NaN on the
+        # contour points (docs/estimator.md, "Head pose")
+        rigid = self.scheme.pair_points(model.deform(p[:ks]))
+        rigid[self.contour] = np.nan
+        mesh = FitMesh(v_hat=model.deform(p[:ks], p[ks:]), triangles=model.triangles,  # Eq. 1
+                       model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
+                       landmark_indices=self.point_indices.copy(), rigid_points=rigid)
+        result = FitResult(method=name, camera=out.camera, parameters=parameters, diagnostics=diagnostics,
+                           mesh=mesh, warnings=out.warnings, image_size=image_size,
+                           focal_length=options.focal_length, options=options)
+        return with_head_pose(result)
 
 
 def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
@@ -147,7 +203,7 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                     outline_columns=vertex_columns(on_outline[5]),
                     shape_ridge_weights=ridge_weights(basis, free, np.arange(basis.shape[2]) < ks),
-                    edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t)
+                    edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t, options=options)
 
 
 def ridge_weights(basis: np.ndarray, free: np.ndarray, chosen: np.ndarray) -> np.ndarray:
