@@ -22,6 +22,7 @@ from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partiti
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.paths import output_folder, shown_path
+from candidefit.util.signals import signal_of
 from candidefit.util.workers import usable_cpus
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
@@ -342,10 +343,8 @@ def _timed(summary: BatchSummary, t0: float) -> BatchSummary:
 def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: float) -> BatchSummary:
     """The partial summary of a run interrupted by ``exc``: ``complete`` False, the signal, and what
     the dataset holds (the partitions on disk; those written by this run)."""
-    import signal
-
     summary.complete = False
-    summary.interrupted_by = signal.Signals(getattr(exc, "signum", int(signal.SIGINT))).name
+    summary.interrupted_by = signal_of(exc).name
     with suppress(Exception):  # a dataset not yet made or unreadable: the counts stay 0
         summary.faces, summary.failures, summary.failed = _count(job.out, sorted(dataset.done_keys(job.out)))
         summary.faces_run = _count(job.out, job.written)[0]

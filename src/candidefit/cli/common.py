@@ -198,6 +198,8 @@ def interruptible(tail: str = "the input in progress was not written"):
     (``candidefit: interrupted (SIGTERM): ..., TAIL``) and exit status ``128 + signal``."""
     import signal
 
+    from candidefit.util.signals import signal_of, signals_raise
+
     def stuck(signum: int) -> None:
         stderr_line(f"candidefit: interrupted ({signal.Signals(signum).name}) while blocked in a library call: "
                     "ended at once; the outputs written before are complete")
@@ -205,18 +207,15 @@ def interruptible(tail: str = "the input in progress was not written"):
     def wrap(command):
         @functools.wraps(command)
         def run(*args, **kwargs):
-            from candidefit.util.signals import signals_raise
-
             try:  # outside the block too: a signal while its handlers are restored is one as well
                 with signals_raise(on_stuck=stuck):
                     return command(*args, **kwargs)
             except KeyboardInterrupt as exc:
-                signum = getattr(exc, "signum", int(signal.SIGINT))
-                if signum == signal.SIGINT:  # candidefit.cli.app.main prints its one line for 130
+                sig = signal_of(exc)
+                if sig == signal.SIGINT:  # candidefit.cli.app.main prints its one line for 130
                     raise typer.Exit(130) from None
-                stderr_line(f"candidefit: interrupted ({signal.Signals(signum).name}): the outputs "
-                            f"written are complete, {tail}")
-                raise typer.Exit(128 + signum) from None
+                stderr_line(f"candidefit: interrupted ({sig.name}): the outputs written are complete, {tail}")
+                raise typer.Exit(128 + sig) from None
 
         return run
 

@@ -51,6 +51,7 @@ from candidefit.cli.options import (
 from candidefit.cli.person import check_same_person, hold_shared_shape, parse_identity
 from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.util.paths import stored_path
+from candidefit.util.signals import signal_of
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 
@@ -114,12 +115,7 @@ class _Tally:
         if n_inputs == 1 and self.entries:
             _print_json(self.entries[0])
         else:
-            _print_json({key: self.entries, **self.extra, "complete": False, "interrupted_by": _signal_name(exc)})
-
-
-def _signal_name(exc: KeyboardInterrupt) -> str:
-    """The name of the signal that raised ``exc`` (SIGINT for a plain KeyboardInterrupt)."""
-    return signal.Signals(getattr(exc, "signum", int(signal.SIGINT))).name
+            _print_json({key: self.entries, **self.extra, "complete": False, "interrupted_by": signal_of(exc).name})
 
 
 def _face_line(k: int, face) -> str:
@@ -425,7 +421,7 @@ class _TrackJob(_Tally):
             entry["error"] = str(exc)
         except KeyboardInterrupt as exc:  # the entry says so (the partial summary when the frames were kept)
             entry.setdefault("complete", False)
-            entry.setdefault("interrupted_by", _signal_name(exc))
+            entry.setdefault("interrupted_by", signal_of(exc).name)
             self.entries.append(entry)
             raise
         self.entries.append(entry)

@@ -54,9 +54,7 @@ def view(
 def _serve(server, out: Path) -> None:
     """Serve until Ctrl-C (or SIGTERM), saying where on stdout and how to stop on stderr; then exit
     with 128 + the signal's number (130, 143), as every command that is interrupted."""
-    import signal
-
-    from candidefit.util.signals import signals_raise
+    from candidefit.util.signals import signal_of, signals_raise
 
     typer.echo(server.url)
     stderr_line(f"serving {out.name} at {server.url} (Ctrl-C stops)")
@@ -65,4 +63,4 @@ def _serve(server, out: Path) -> None:
             server.serve_until()
     except KeyboardInterrupt as exc:
         stderr_line("stopped")
-        raise typer.Exit(128 + getattr(exc, "signum", int(signal.SIGINT))) from None
+        raise typer.Exit(128 + signal_of(exc)) from None

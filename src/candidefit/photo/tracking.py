@@ -39,6 +39,7 @@ from candidefit.photo.warmstart import (
 )
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.signals import signal_of
 
 __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
 
@@ -298,7 +299,7 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
             raise InputError(f"no face found in any of {len(loop.rows)} frames; nothing written", out.video)
     except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
         out.abort(exc)
-        return getattr(exc, "signum", int(signal.SIGINT))
+        return int(signal_of(exc))
     except BaseException as exc:
         out.abort(exc)
         out.fset.discard()
@@ -518,7 +519,7 @@ class _TrackWriter:
             if interrupted is not None or self.fset.committed:
                 raise
             self.fset.discard()
-            return self._commit(None, loop, wlist, getattr(exc, "signum", int(signal.SIGINT)), extra)
+            return self._commit(None, loop, wlist, int(signal_of(exc)), extra)
         finally:
             self.fset.discard()
 

@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["Interrupted", "signals_raise", "signals_deferred"]
+__all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred"]
 
 # --------------------------------------------------------------------------- signals
 
@@ -21,6 +21,15 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signum: int):
         self.signum = int(signum)
         super().__init__(signal.Signals(signum).name)
+
+
+def signal_of(exc: BaseException) -> signal.Signals:
+    """The signal a KeyboardInterrupt stands for: an :class:`Interrupted`'s, else SIGINT.
+
+    >>> signal_of(KeyboardInterrupt()).name, signal_of(Interrupted(signal.SIGTERM)).name
+    ('SIGINT', 'SIGTERM')
+    """
+    return signal.Signals(getattr(exc, "signum", signal.SIGINT))
 
 
 class _RaisingHandler:
