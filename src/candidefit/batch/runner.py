@@ -16,7 +16,7 @@ from typing import Any
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
-from candidefit.batch.scheduler import check_scheduler
+from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import MuctChunk
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError, whole_number
@@ -134,8 +134,7 @@ class _Cluster:
                 try:
                     self.client = Client(self.scheduler_arg, timeout=SCHEDULER_TIMEOUT_S)
                 except (OSError, TimeoutError, ValueError) as exc:
-                    raise InputError(f"scheduler {self.scheduler_arg}: cannot reach it: "
-                                     f"{' '.join(str(exc).split()) or type(exc).__name__}", param="scheduler") from None
+                    raise scheduler_error(self.scheduler_arg, "cannot reach it", exc) from None
             else:
                 import dask
                 from distributed import LocalCluster

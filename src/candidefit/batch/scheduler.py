@@ -9,7 +9,7 @@ import time
 
 from candidefit.errors import InputError
 
-__all__ = ["check_scheduler", "HANDSHAKE_MAX_BYTES"]
+__all__ = ["check_scheduler", "scheduler_error", "HANDSHAKE_MAX_BYTES"]
 
 #: The largest handshake accepted (a scheduler's is about 60 bytes).
 HANDSHAKE_MAX_BYTES = 1 << 16
@@ -20,14 +20,12 @@ class _NotDask(Exception):
     """The peer answered, but not with a Dask handshake."""
 
 
-def _refused(address: str, why: str) -> InputError:
-    """``scheduler ADDRESS: WHY`` (the CLI says ``--scheduler ADDRESS: WHY``: only the first word
-    is the parameter's name)."""
+def scheduler_error(address: str, why: str, exc: BaseException | None = None) -> InputError:
+    """``scheduler ADDRESS: WHY[: EXC]`` (``exc``'s message on one line; the CLI says ``--scheduler
+    ADDRESS: ...``: only the first word is the parameter's name)."""
+    if exc is not None:
+        why = f"{why}: {' '.join(str(exc).split()) or type(exc).__name__}"
     return InputError(f"scheduler {address}: {why}", param="scheduler")
-
-
-def _reason(exc: OSError) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _recv(sock: socket.socket, n: int, deadline: float) -> bytes:
@@ -79,17 +77,18 @@ def check_scheduler(address: str, timeout: float) -> None:
     try:
         sock = socket.create_connection((host, port), timeout=timeout)
     except OSError as exc:
-        raise _refused(address, f"cannot reach it: {_reason(exc)}") from None
+        raise scheduler_error(address, "cannot reach it", exc) from None
     try:
         (n,) = struct.unpack("Q", _recv(sock, 8, deadline))
         if not 16 <= n <= HANDSHAKE_MAX_BYTES:
             raise _NotDask(f"sent something that is not a Dask handshake (a first frame of {n} bytes)")
         _handshake(_recv(sock, n, deadline))
     except TimeoutError:
-        raise _refused(address, f"sent no Dask handshake within {timeout:g} s (not Dask, or not answering)") from None
+        why = f"sent no Dask handshake within {timeout:g} s (not Dask, or not answering)"
+        raise scheduler_error(address, why) from None
     except _NotDask as exc:
-        raise _refused(address, f"not Dask: it {exc}") from None
+        raise scheduler_error(address, f"not Dask: it {exc}") from None
     except OSError as exc:
-        raise _refused(address, f"not Dask: reading its answer failed: {_reason(exc)}") from None
+        raise scheduler_error(address, "not Dask: reading its answer failed", exc) from None
     finally:
         sock.close()
