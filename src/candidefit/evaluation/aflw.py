@@ -212,7 +212,6 @@ class _AflwWorker:
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
-        self.warmed = False
 
     @cached_property
     def fitters(self):
@@ -270,6 +269,7 @@ def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=N
 
 
 def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
+    """Every set × method of one face."""
     size = face.image_size
     out = []
     for s, lm in face.landmarks.items():
@@ -282,14 +282,6 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
         if "solvepnp" in worker.baselines:
             out.append(_record(face, s, "solvepnp", *_timed(lambda lm=lm: _pnp_pose(worker, lm, size))))
     return out
-
-
-def _run_face(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
-    """Every set × method of one face (the worker's first face once untimed: kernels, setups, eos)."""
-    if not worker.warmed:
-        _face_records(worker, face)
-        worker.warmed = True
-    return _face_records(worker, face)
 
 
 def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str, ...]:
@@ -414,8 +406,8 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     fewer_faces(config.faces, len(faces), f"the protocol faces of {config.aflw}", _warn)
     baselines = available_baselines(config.eos_dir, _warn)
     state = _AflwWorker(model, config.variants, baselines, config.eos_dir)
-    done = map_in_workers(_run_face, faces, min(config.jobs, len(faces), usable_cpus()), state=state,
-                          progress=progress, what="the AFLW evaluation")
+    done = map_in_workers(_face_records, faces, min(config.jobs, len(faces), usable_cpus()), state=state,
+                          progress=progress, what="the AFLW evaluation", warm_up=True)
     records = [r for recs in done for r in recs]
     info = {"faces": len(faces), "rows": data.rows, "skipped": [str(s) for s in data.skipped]}
     summary = summarise_aflw(records, config, baselines, info)

@@ -415,13 +415,12 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 
 class _EvaluationWorker:
     """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
-    at their first face); ``warmed``: its first face was fitted once untimed."""
+    at their first face)."""
 
     def __init__(self, model: CandideModel):
         self.model = model
         self.fitters = Fitters(model)
         self.generators: dict[tuple, SyntheticGenerator] = {}
-        self.warmed = False
 
     def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
         """The :class:`SyntheticGenerator` of ``scheme`` and ``config``."""
@@ -433,12 +432,9 @@ class _EvaluationWorker:
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
     """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``; the worker's first face is fitted twice, timed the second time."""
+    fit configurations)``."""
     kind, index, payload, scheme, syn_config, configs = task
     face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
-    if not worker.warmed:  # the worker's first face once untimed: its first fits load the kernels
-        evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks)
-        worker.warmed = True
     return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
                                 with_params=kind == "muct")
 
@@ -537,7 +533,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     total = len(tasks)
     # one face per chunk: a face's task is tens of fits, and the progress goes face by face
     done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=_EvaluationWorker(model),
-                          chunk_size=1, progress=progress)
+                          chunk_size=1, progress=progress, warm_up=True)
     results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:

@@ -5,6 +5,7 @@ Ctrl-C and errors terminate the workers at once, a dead worker is one Candidefit
 
 from __future__ import annotations
 
+import functools
 import os
 import weakref
 from collections.abc import Callable, Generator, Sequence
@@ -110,25 +111,35 @@ def chunk_size_for(n_tasks: int, jobs: int, per_worker: int = 8, largest: int = 
     return max(1, min(largest, -(-int(n_tasks) // max(1, int(jobs) * per_worker))))
 
 
+def _run_first(fn: Callable, task: Any, state: Any) -> None:
+    fn(state, task)
+
+
 def map_in_workers(fn: Callable, tasks: Sequence, jobs: int, state: Any = None, chunk_size: int | None = None,
-                   progress: Callable[[int, int], None] | None = None, what: str = "an evaluation") -> list:
+                   progress: Callable[[int, int], None] | None = None, what: str = "an evaluation",
+                   warm_up: bool = False) -> list:
     """``[fn(state, t) for t in tasks]`` by ``jobs`` worker processes (in this process when ``jobs`` is
     1 or there is one task), each given ``state`` once and running chunks of ``chunk_size`` tasks;
     in input order. ``fn`` must be a module-level function; ``progress(done, total)`` after each
-    chunk; ``what`` names the pool in the error of a dead worker (CandidefitError)."""
+    chunk; ``what`` names the pool in the error of a dead worker (CandidefitError); ``warm_up``:
+    each worker (or this process) first runs the first task once, its result dropped (the first
+    fits load the kernels: the timed ones come after)."""
     tasks = list(tasks)
     total = len(tasks)
+    first = functools.partial(_run_first, fn, tasks[0]) if warm_up and tasks else None
     if jobs <= 1 or total <= 1:
         from threadpoolctl import threadpool_limits
 
         out = []
         with threadpool_limits(1):
+            if first is not None:
+                first(state)
             for t in tasks:
                 out.append(fn(state, t))
                 if progress is not None:
                     progress(len(out), total)
         return out
-    with WorkerPool(min(int(jobs), total), state, what=what) as pool:
+    with WorkerPool(min(int(jobs), total), state, warm_up=first, what=what) as pool:
         return pool.map(fn, tasks, chunk_size, progress)
 
 
