@@ -91,6 +91,24 @@ def test_eos_missing_gives_none(monkeypatch, eos_dir, tmp_path_factory):
     assert run_eos_on_faces(tmp_path_factory.mktemp("empty"), faces) is None  # model files missing
 
 
+def test_eos_benchmark_on_the_photos_with_a_fake_eos(monkeypatch, model, eos_dir, shared_dir):
+    """bench --eos: eos (with its contour) and DLT-S-lambda on each annotated photo, eos given
+    the photo's size as the extent of its points."""
+    from candidefit.evaluation.bench import run_eos_benchmark
+    from candidefit.io.landmarks import read_landmarks
+
+    seen: list = []
+    monkeypatch.setitem(sys.modules, "eos", _fake_eos(4.0, 1.0, seen))
+    out = run_eos_benchmark(model, eos_dir, shared_dir / "images", repeat=1)
+    pts = sorted((shared_dir / "images").glob("*.pts"))
+    assert out["faces"] == len(pts) == 2 and out["repeat"] == 1
+    assert out["eos_ms_median"] >= 3.9 and 0 < out["candidefit_ms_median"] < 1000
+    sizes = [tuple(int(v) for v in np.ceil(read_landmarks(p).max(axis=0)) + 1) for p in pts]
+    assert [s[2:] for s in seen if s[0] == 8] == sizes
+    monkeypatch.setitem(sys.modules, "eos", None)
+    assert run_eos_benchmark(model, eos_dir, shared_dir / "images") is None
+
+
 def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
     monkeypatch.setitem(sys.modules, "eos", _fake_eos(3.0, 1.0, []))
     out = run_benchmark(model, n=2, methods=["DLT-S-lambda", "A6-WP"], repeat=1, eos_dir=eos_dir, jobs=(1,),

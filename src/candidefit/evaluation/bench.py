@@ -231,23 +231,26 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
     """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expressions, 5 iterations) on
     the finite landmarks of each face, with and without eos's contour fitting (median of
     ``repeat`` per face): ``faces`` and ``{name}_ms_median``/``_ms_p90`` of ``eos``, ``eos_wall``,
-    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file."""
+    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file.
+    ``image_size`` None: each face's is the extent of its points."""
     setup = eos_setup(eos_dir)
     if setup is None or not faces:
         return None
     eos, morph, mapper, edges, contour, model_contour = setup
     from threadpoolctl import threadpool_limits
 
-    w, h = (int(v) for v in image_size)
     times: dict[str, list] = {"eos": [], "eos_wall": [], "eos_no_contour": [], "eos_no_contour_wall": []}
     with threadpool_limits(limits=1):
         for f in faces:
-            lms = eos_landmarks(eos, np.asarray(f, dtype=float))
-            c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(
+            f = np.asarray(f, dtype=float)
+            lms = eos_landmarks(eos, f)
+            w, h = (int(v) for v in (image_size or np.ceil(np.nanmax(f, axis=0)) + 1))
+            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
                 morph, lms, mapper, w, h, edges, contour, model_contour), repeat)
             times["eos"].append(c)
             times["eos_wall"].append(wt)
-            c, wt, _ = _timed_ms(lambda lms=lms: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h), repeat)
+            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h),
+                                 repeat)
             times["eos_no_contour"].append(c)
             times["eos_no_contour_wall"].append(wt)
     out: dict = {"faces": len(faces)}
@@ -269,22 +272,16 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
 
     from candidefit.io.landmarks import read_landmarks
 
-    setup = eos_setup(eos_dir)
     faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
-    if setup is None or not faces:
+    with one_cpu():
+        eos = run_eos_on_faces(eos_dir, faces, repeat, image_size=None)
+    if eos is None:
         return None
-    eos, morph, mapper, edges, contour, model_contour = setup
-    t_eos, t_ours = [], []
     fitter = Fitter(model, get_scheme("ibug68", model))
+    fitter.fit(faces[0])  # warm-up
     with threadpool_limits(limits=1), one_cpu():
-        for f in faces:
-            lms = eos_landmarks(eos, f)
-            w, h = int(np.ceil(f[:, 0].max())) + 1, int(np.ceil(f[:, 1].max())) + 1
-            t_eos.append(_timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
-                morph, lms, mapper, w, h, edges, contour, model_contour), repeat)[0])
-            fitter.fit(f)
-            t_ours.append(_timed_ms(lambda f=f: fitter.fit(f), repeat)[0])
-    return {"eos_ms_median": statistics.median(t_eos), "candidefit_ms_median": statistics.median(t_ours),
+        t_ours = [_timed_ms(lambda f=f: fitter.fit(f), repeat)[0] for f in faces]
+    return {"eos_ms_median": eos["eos_ms_median"], "candidefit_ms_median": statistics.median(t_ours),
             "faces": len(faces), "repeat": repeat}
 
 
