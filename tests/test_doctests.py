@@ -98,10 +98,10 @@ def test_a_missing_extra_is_a_skip_naming_it(monkeypatch):
 
     monkeypatch.setattr(importlib, "import_module", lambda name: missing("pyarrow.parquet"))
     with pytest.raises(pytest.skip.Exception, match=r"needs pyarrow: pip install 'candidefit\[parquet\]'"):
-        import_or_skip("candidefit.io.tablefiles")
+        import_or_skip("candidefit.io.tables")
     monkeypatch.setattr(importlib, "import_module", lambda name: missing("no_such_package"))
     with pytest.raises(ModuleNotFoundError, match="no_such_package"):
-        import_or_skip("candidefit.io.tablefiles")
+        import_or_skip("candidefit.io.tables")
 
 
 def readme_example() -> tuple[str, int]:

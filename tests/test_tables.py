@@ -142,7 +142,7 @@ def test_read_track_table_bad_input(model, tmp_path):
 def test_read_track_table_reads_the_parquet_beside_the_csv(model, tmp_path, monkeypatch):
     import sys
 
-    from candidefit.io.tablefiles import write_table
+    from candidefit.io.tables import write_table
     from candidefit.photo.rows import frame_row, table_columns
 
     pytest.importorskip("pyarrow", reason="the Parquet table needs pyarrow")

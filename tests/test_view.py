@@ -144,7 +144,7 @@ def test_short_column_names_give_the_same_page(tmp_path, model, einstein):
 
 
 def test_a_frame_without_a_face_has_no_mesh(tmp_path, model, einstein):
-    from candidefit.io.tablefiles import write_table
+    from candidefit.io.tables import write_table
     from candidefit.photo.rows import frame_row, table_columns
 
     _, face = einstein
@@ -451,7 +451,7 @@ def test_ragged_or_non_numeric_rows_are_one_warning_with_the_first_line(tmp_path
 
 
 def test_a_track_without_any_posed_face_is_a_warning(tmp_path, model, model_path, capsys):
-    from candidefit.io.tablefiles import write_table
+    from candidefit.io.tables import write_table
     from candidefit.photo.rows import frame_row, table_columns
 
     path = tmp_path / "empty_track.csv"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from candidefit.io.tablefiles import write_table
+from candidefit.io.tables import write_table
 from candidefit.model.candide import CandideModel
 from candidefit.photo.pipeline import FaceFit, fit_image
 from candidefit.photo.rows import frame_row, table_columns

@@ -19,7 +19,7 @@ from candidefit.batch.units import (
     face_row,
 )
 from candidefit.fit.options import FitOptions
-from candidefit.io.tablefiles import parquet_bytes
+from candidefit.io.tables import parquet_bytes
 from candidefit.util.paths import shown_path
 
 __all__ = ["DetectorSpec", "BatchConfig", "WorkerState", "run_unit", "partition_warnings", "columns", "arrow_schema",

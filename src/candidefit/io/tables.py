@@ -1,5 +1,7 @@
-"""Column names of the per-frame track table (docs/formats.md): long (the default file), short
-(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``); the OpenFace CSV: :mod:`candidefit.photo.openface`."""
+"""The per-frame track table (docs/formats.md): its column names, long (the default file) and short
+(stable ids such as ``yaw_deg``, ``SU0``, ``AUV11``), its reader, and the writers of tables of rows
+(dicts keyed by column name): CSV always, Parquet beside it when pyarrow imports (None or NaN: an
+empty CSV cell); the OpenFace CSV: :mod:`candidefit.photo.openface`."""
 
 from __future__ import annotations
 
@@ -12,12 +14,14 @@ from typing import Any
 
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
+from candidefit.util.atomic import cannot_write, write_file
 from candidefit.util.files import read_regular_file
 
 __all__ = ["BASE_COLUMNS", "long_columns", "short_column_names",
            "short_columns", "short_table", "TABLE_NAMINGS",
            "check_columns", "current_header",
-           "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table"]
+           "LEGACY_SHORT_BASE_COLUMNS", "TRACK_TABLE_MAX_BYTES", "read_track_table",
+           "csv_text", "have_pyarrow", "parquet_bytes", "write_table_files", "write_table"]
 
 #: Largest track table :func:`read_track_table` reads (bytes).
 TRACK_TABLE_MAX_BYTES = 512 * 1024 * 1024
@@ -177,3 +181,55 @@ def read_track_table(path: str | Path, model: CandideModel, broken: list[int] | 
             broken.append(line)
         rows.append(row)
     return rows
+
+
+def csv_text(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v) for k, v in row.items()})
+    return buf.getvalue()
+
+
+def have_pyarrow() -> bool:
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def parquet_bytes(rows: Sequence[dict], columns: Sequence[str], schema=None) -> bytes:
+    """The rows as a Parquet file's bytes, one column each of ``columns`` (a row's missing key:
+    null), of the Arrow ``schema`` if given (else the types pyarrow infers)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pydict({c: [r.get(c) for r in rows] for c in columns}, schema=schema), sink)
+    return sink.getvalue().to_pybytes()
+
+
+def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Path,
+                       parquet_path: Path | None, shown_as: Path) -> None:
+    """Write the table straight into the given (temporary) files."""
+    try:
+        csv_path.write_text(csv_text(rows, columns), encoding="utf-8")
+        if parquet_path is not None:
+            parquet_path.write_bytes(parquet_bytes(rows, columns))  # pyarrow takes no non-UTF-8 file name
+    except OSError as exc:
+        raise cannot_write(shown_as, exc) from None
+
+
+def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
+    """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports), each
+    atomically; the files written."""
+    path = write_file(path, csv_text(rows, columns))
+    written = [path]
+    if not have_pyarrow():
+        return written
+    pq_path = path.with_suffix(".parquet")
+    written.append(write_file(pq_path, parquet_bytes(rows, columns)))
+    return written

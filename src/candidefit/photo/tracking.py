@@ -20,8 +20,7 @@ from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_o
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
-from candidefit.io.tablefiles import have_pyarrow, write_table_files
-from candidefit.io.tables import TABLE_NAMINGS, short_table
+from candidefit.io.tables import TABLE_NAMINGS, have_pyarrow, short_table, write_table_files
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, box_iou
