@@ -116,7 +116,7 @@ class _ViewTerms:
         setup = fitter.setup()
         self.f, self.camera, self.p, self.cols = start.problem.f, start.outcome.camera, start.p.copy(), cols
         corr = _Corr(setup.vertex_indices.copy(), setup.edge_vertices.copy(), setup.edge_t.copy())
-        if setup.contour_mode == "dynamic" and bool(setup.contour.any()):
+        if setup.options.contour == "dynamic" and bool(setup.contour.any()):
             _update_contour(corr, setup, self.camera, self.p, self.f)
         X, B = corr.points_and_basis(setup, self.p)
         self.s0, self.X0, self.B = self.p[cols], X, np.ascontiguousarray(B[:, :, cols])

@@ -106,7 +106,7 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
     if camera is None:
         camera = initial_camera(pb.kind, corr.points_and_basis(setup, p)[0], f, pb.options.focal_length,
                                 pb.options.principal_point, pb.image_size)
-    dynamic = setup.contour_mode == "dynamic" and bool(setup.contour.any())
+    dynamic = setup.options.contour == "dynamic" and bool(setup.contour.any())
     if dynamic:
         _update_contour(corr, setup, camera, p, f)
     solver = _Solver(setup, f, pb.lambda_t, corr, camera, p, pb.term, ridge=pb.ridge_weights(),

@@ -56,7 +56,6 @@ class FitSetup:
     point_indices: np.ndarray
     vertex_indices: np.ndarray
     contour: np.ndarray
-    contour_mode: str
     outline_edges: np.ndarray
     block_local: tuple[np.ndarray, ...] = ()
     free_triangles: np.ndarray = field(kw_only=True)
@@ -193,7 +192,7 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
     return FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
-                    contour, options.contour, outline,
+                    contour, outline,
                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
                     contour_candidates=on_outline,
                     free_basis=free_basis,
