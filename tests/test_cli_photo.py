@@ -109,6 +109,22 @@ def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
     assert (tmp_path / "face_overlay.png").is_file() and not (tmp_path / "blank.json").exists()
 
 
+def test_fit_transparent_photo_warns_naming_it(small_photo, tmp_path):
+    img = read_image(small_photo)
+    clear = tmp_path / "clear.png"
+    cv2.imwrite(str(clear), np.dstack([img, np.zeros(img.shape[:2], np.uint8)]))  # alpha 0 everywhere
+    r = Run(["fit", clear, "-o", tmp_path / "out", "--json", "--method", "A6-WP"])
+    assert r.code == 0, r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if "the image is transparent" in ln]
+    assert warned == [f"candidefit: warning: {clear}: the image is transparent (0.0% of its pixels at least half "
+                      "opaque): a viewer shows (almost) nothing, but its colour channels are fitted"]
+    d = json.loads(r.stdout)
+    assert len(d["faces"]) == 1 and d["warnings"] == [warned[0].removeprefix("candidefit: warning: ")]
+    assert json.loads((tmp_path / "out" / "clear.json").read_text())["warnings"] == d["warnings"]
+    assert "warnings" not in json.loads(Run(["fit", small_photo, "--json", "--method", "A6-WP", "-o",
+                                             tmp_path / "out"]).stdout)
+
+
 def test_fit_nothing_done_exits_2(bad_inputs, tmp_path):
     r = Run(["fit", bad_inputs["text"], bad_inputs["missing"], "-o", tmp_path])
     assert r.code == 2 and len(r.error_lines) == 2 and r.stdout == ""

@@ -33,6 +33,39 @@ def test_read_image_real_photos(shared_dir):
     assert np.array_equal(png, cv2.imread(str(shared_dir / "images" / "image_0010.png")))
 
 
+def _transparent_png(path, image, alpha):
+    """``image`` written as a BGRA PNG with every alpha value ``alpha``."""
+    bgra = np.dstack([image, np.full(image.shape[:2], alpha, np.uint8)])
+    assert cv2.imwrite(str(path), bgra)
+    return path
+
+
+@pytest.mark.parametrize("alpha", [0, 3])
+def test_read_image_warns_of_a_transparent_png_and_reads_its_colours(shared_dir, tmp_path, alpha):
+    img = read_image(shared_dir / "images" / "obama.jpg")[:200, :240]
+    path = _transparent_png(tmp_path / "clear.png", img, alpha)
+    with pytest.warns(UserWarning) as caught:
+        back = read_image(path)
+    assert np.array_equal(back, img)  # the colour channels, as before
+    assert [str(w.message) for w in caught] == [
+        f"{path}: the image is transparent (0.0% of its pixels at least half opaque): a viewer shows (almost) "
+        "nothing, but its colour channels are fitted"]
+
+
+def test_read_image_does_not_warn_of_opaque_or_partly_transparent_images(shared_dir, tmp_path):
+    img = read_image(shared_dir / "images" / "obama.jpg")[:200, :240]
+    half = np.dstack([img, np.zeros(img.shape[:2], np.uint8)])
+    half[:, :120, 3] = 255  # half the picture visible
+    cv2.imwrite(str(tmp_path / "half.png"), half)
+    _transparent_png(tmp_path / "opaque.png", img, 255)
+    cv2.imwrite(str(tmp_path / "rgb.png"), img)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for name in ("half.png", "opaque.png", "rgb.png"):
+            assert np.array_equal(read_image(tmp_path / name), img)
+        read_image(shared_dir / "images" / "einstein.jpg")
+
+
 def _raises_naming(path, func=read_image):
     with pytest.raises(InputError) as info:
         func(path)

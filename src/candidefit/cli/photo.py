@@ -284,6 +284,8 @@ class _PhotoJob(_Tally):
         def done(k: int, res):
             if notes[k]:  # said when that input is fitted, not all up front
                 warning_line(f"{sources[k]}: {notes[k]['notes'][0]}")
+            for w in res.warnings:  # of reading the photo (a transparent one), naming it
+                warning_line(w)
             if not res.faces:
                 low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
                 raise InputError(f"no face found{low}{self.no_face_hint}", inputs[k])

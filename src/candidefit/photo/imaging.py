@@ -19,7 +19,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.atomic import atomic_path, cannot_write, write_file
 from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_regular_file
-from candidefit.util.paths import opencv_path
+from candidefit.util.paths import opencv_path, shown_path
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
            "write_image", "encode_image", "as_bgr", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
@@ -203,7 +203,31 @@ def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) ->
     if image is None or image.size == 0:
         raise InputError("not an image file OpenCV can read (unknown format or corrupt data)", path=path)
     _check_pixels((image.shape[1], image.shape[0]), max_pixels, path)
+    _warn_if_transparent(cv2, data, path)
     return image
+
+
+#: An image of which fewer pixels than this share are at least half opaque is "transparent".
+TRANSPARENT_SHARE = 0.01
+
+
+def _warn_if_transparent(cv2, data: bytes, path) -> None:
+    """Warn when the alpha channel of the image file ``data`` hides (almost) all of it: a viewer
+    shows nothing, but its colour channels are fitted."""
+    png = data[:8] == b"\x89PNG\r\n\x1a\n"
+    if png and not (len(data) > 25 and data[25] in (4, 6)) and b"tRNS" not in data:  # colour type without alpha
+        return
+    if not (png or data[8:12] == b"WEBP" or data[:4] in (b"II*\x00", b"MM\x00*")):  # no other format has alpha
+        return
+    full = None
+    with c_stderr_silenced(), suppress(cv2.error):
+        full = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if full is None or full.ndim != 3 or full.shape[2] != 4 or full.dtype.kind != "u":
+        return
+    visible = float(np.mean(full[..., 3] >= np.iinfo(full.dtype).max / 2))
+    if visible < TRANSPARENT_SHARE:
+        warnings.warn(f"{shown_path(path)}: the image is transparent ({visible:.1%} of its pixels at least half "
+                      "opaque): a viewer shows (almost) nothing, but its colour channels are fitted", stacklevel=3)
 
 
 def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:

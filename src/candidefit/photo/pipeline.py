@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -65,8 +66,8 @@ class FaceFit:
 class ImageFit:
     """The faces fitted in one image: the image file (None for an array), the BGR image (None
     when only a size was given), ``(width, height)``, the faces (the pick first, then largest
-    first), how many the detector found (None: landmarks given), and the seconds (``read``,
-    ``detection``, ``fit``, ``total``)."""
+    first), how many the detector found (None: landmarks given), the seconds (``read``,
+    ``detection``, ``fit``, ``total``) and the warnings of reading the image (a transparent one)."""
 
     source: str | None
     image: np.ndarray | None = field(repr=False)
@@ -74,29 +75,38 @@ class ImageFit:
     faces: tuple[FaceFit, ...]
     n_detected: int | None
     timing: dict
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``."""
+        """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``
+        (and the ``warnings`` of reading the image, if any)."""
         return to_jsonable({
             "image": self.source,
             "image_size": list(self.image_size),
             "n_detected": self.n_detected,
             "faces": [f.to_dict() for f in self.faces],
             "timing": self.timing,
+            **({"warnings": list(self.warnings)} if self.warnings else {}),
         })
 
 
 # --------------------------------------------------------------------------- fitting photos
 
 
-def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None]:
+def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None, tuple[str, ...]]:
+    """The BGR image, its stored path (None for an array) and the warnings of reading it (also issued)."""
     from candidefit.photo.imaging import as_bgr, read_image
 
-    if isinstance(image, (str, Path)):
-        from candidefit.util.paths import stored_path
+    if not isinstance(image, (str, Path)):
+        return as_bgr(image, "an image"), None, ()
+    from candidefit.util.paths import stored_path
 
-        return read_image(image, max_pixels), stored_path(image)
-    return as_bgr(image, "an image"), None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        img = read_image(image, max_pixels)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return img, stored_path(image), tuple(str(w.message) for w in caught)
 
 
 def _float_box(box) -> tuple[float, float, float, float]:
@@ -111,19 +121,19 @@ def _landmarks_box(landmarks: np.ndarray) -> tuple[float, float, float, float]:
     return _float_box(landmarks_box(landmarks))
 
 
-def _image_and_size(image, image_size, have_landmarks: bool,
-                    max_pixels: int | None) -> tuple[np.ndarray | None, str | None, tuple[int, int]]:
-    """:func:`fit_image`'s picture (None without one), its stored path (None for an array) and
-    its ``(width, height)``."""
+def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | None
+                    ) -> tuple[np.ndarray | None, str | None, tuple[int, int], tuple[str, ...]]:
+    """:func:`fit_image`'s picture (None without one), its stored path (None for an array), its
+    ``(width, height)`` and the warnings of reading it."""
     if image is not None:
-        img, source = _load_image(image, max_pixels)
-        return img, source, (int(img.shape[1]), int(img.shape[0]))
+        img, source, warned = _load_image(image, max_pixels)
+        return img, source, (int(img.shape[1]), int(img.shape[0])), warned
     if image_size is None or not have_landmarks:
         raise InputError("without an image, give landmarks and image_size (width, height)", param="image_size")
     size = (int(image_size[0]), int(image_size[1]))
     if size[0] <= 0 or size[1] <= 0:
         raise InputError(f"image_size must be positive, got {size[0]} x {size[1]}", param="image_size")
-    return None, None, size
+    return None, None, size, ()
 
 
 def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
@@ -232,7 +242,7 @@ def fit_image(
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
     timing: dict[str, float | None] = {"read": 0.0, "detection": None, "landmarks": None, "fit": 0.0}
-    img, source, size = _image_and_size(image, image_size, landmarks is not None, search.max_pixels)
+    img, source, size, warned = _image_and_size(image, image_size, landmarks is not None, search.max_pixels)
     timing["read"] = time.perf_counter() - t0
     n_detected: int | None = None  # None: no detection ran
     if landmarks is not None:
@@ -250,4 +260,4 @@ def fit_image(
         fit_total += t_fit
         faces.append(FaceFit(res, lm, sch.name, _float_box(box), conf, {**t_stage, "fit": t_fit}, src))
     timing["fit"], timing["total"] = fit_total, time.perf_counter() - t0
-    return ImageFit(source, img, size, tuple(faces), n_detected, timing)
+    return ImageFit(source, img, size, tuple(faces), n_detected, timing, warned)
