@@ -307,6 +307,49 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     assert any("warm start rejected on 1 of 5 frames (fit error)" in w for w in res.warnings)
 
 
+def _timed_clip(path: Path, intervals_ms: list[int]) -> Path:
+    """A clip of grey 1280x1024 frames whose presentation times step by ``intervals_ms`` (PyAV)."""
+    av = pytest.importorskip("av")
+    from fractions import Fraction
+
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 1280, 1024, "yuv420p"
+        stream.codec_context.time_base = stream.time_base = Fraction(1, 1000)
+        for k, t in enumerate(np.concatenate([[0], np.cumsum(intervals_ms)])):
+            frame = av.VideoFrame.from_ndarray(np.full((1024, 1280, 3), 40 + 10 * k, np.uint8), format="bgr24")
+            frame.pts, frame.time_base = int(t), Fraction(1, 1000)
+            out.mux(stream.encode(frame))
+        out.mux(stream.encode(None))
+    return path
+
+
+def test_variable_frame_rate_video_warns_that_the_overlay_has_a_constant_rate(annotated_face, model, tmp_path):
+    """Frame intervals of 33 then 66 ms: one warning (also in the manifest) that the overlay video
+    runs at a constant rate; the table keeps the times. A constant-rate clip, or no overlay: none."""
+    pytest.importorskip("cv2")
+    det = FixedDetector(annotated_face.landmarks)
+    vfr = _timed_clip(tmp_path / "vfr.mp4", [33] * 3 + [66] * 3)
+    res = track_video(vfr, det, tmp_path / "out", model=model, track=TrackOptions(settle_frames=1))
+    assert [r["time_s"] for r in res.rows] == pytest.approx([0, 0.033, 0.066, 0.099, 0.165, 0.231, 0.297])
+    warned = [w for w in res.warnings if "variable frame rate" in w]
+    assert warned == [f"{vfr}: the frame intervals vary from 33.0 to 66.0 ms (a variable frame rate): the overlay "
+                      f"video is written at a constant {_declared_fps(vfr):.3g} fps (the mean rate: "
+                      "20.2 fps), so it does not keep the frames' times; the table's time_s does"]
+    assert json.loads(Path(res.files["json"]).read_text())["warnings"] == res.warnings
+    no_video = track_video(vfr, det, tmp_path / "nv", model=model, track=TrackOptions(write_video=False))
+    cfr = track_video(_timed_clip(tmp_path / "cfr.mp4", [33] * 6), det, tmp_path / "cfr", model=model)
+    assert not [w for w in no_video.warnings + cfr.warnings if "variable frame rate" in w]
+
+
+def _declared_fps(video: Path) -> float:
+    from candidefit.photo.imaging import iter_video_frames
+
+    frames = iter_video_frames(video)
+    frames.close()
+    return frames.fps
+
+
 def test_progress_callback_counts_every_frame_without_rich(annotated_face, model, tmp_path, monkeypatch):
     """``track_video(progress=...)``: called with 0 first, then once per frame, the counts
     monotone and ending at the frame count (or at ``max_frames``), the total the expected

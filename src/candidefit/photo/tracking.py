@@ -257,10 +257,31 @@ def track_video(
                 out.fset.discard()
             raise
         loop.warn_unsettled(interrupted, video)
+        if track.write_video and interrupted is None:
+            _warn_variable_rate(video, [r["time_s"] for r in loop.rows], fps)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
                  "openface_table": loop.openface, "openface_columns": loop.openface_columns}
         return out.commit(loop, wlist, interrupted, extra)
+
+
+#: Frame intervals that spread by more than this fraction of their median (+ 1 ms of timestamp
+#: rounding) are a variable frame rate.
+VFR_SPREAD = 0.1
+
+
+def _warn_variable_rate(video: Path, times: list[float], fps: float) -> None:
+    """A warning when the frames' intervals (``times``, seconds) vary by more than :data:`VFR_SPREAD`:
+    the overlay video is written at the constant rate ``fps``, out of step with the video."""
+    t = np.array(times, dtype=float)
+    t = t[np.isfinite(t)]
+    dt = np.diff(t)
+    if len(dt) < 2 or dt.max() - dt.min() <= VFR_SPREAD * float(np.median(dt)) + 1e-3:
+        return
+    mean = f"{len(dt) / (t[-1] - t[0]):.3g} fps" if t[-1] > t[0] else "unknown"
+    warnings.warn(f"{video}: the frame intervals vary from {1e3 * dt.min():.1f} to {1e3 * dt.max():.1f} ms (a "
+                  f"variable frame rate): the overlay video is written at a constant {fps:.3g} fps (the mean rate: "
+                  f"{mean}), so it does not keep the frames' times; the table's time_s does", stacklevel=2)
 
 
 def _check_identity(identity, model: CandideModel):
