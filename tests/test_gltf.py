@@ -1,4 +1,4 @@
-"""Tests of the glTF export (candidefit.io.gltf, FitResult.export of .morph.glb, TrackResult.gltf_bytes,
+"""Tests of the glTF export (candidefit.io.gltf, FitResult.export of .morph.glb, TrackResult.to_gltf,
 ``fit --gltf``, ``track --gltf/--openface/--columns``): read back with pygltflib and trimesh."""
 
 from __future__ import annotations
@@ -278,12 +278,13 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
         of = list(csv.DictReader(fh, skipinitialspace=True))  # OpenFace's ", " between fields
     assert list(of[0]) == openface_columns("ibug68") and [r["frame"] for r in of] == ["1", "2", "3", "4", "5"]
     assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"]
-    assert [float(r["AU26_r"]) for r in of] == pytest.approx([r["AU26_r"] for r in res.openface_rows()], abs=0.006)
+    assert [float(r["AU26_r"]) for r in of] == pytest.approx([r["AU26_r"] for r in res.openface_table], abs=0.006)
     assert {float(v) for k, v in of[2].items() if k not in ("frame", "timestamp")} == {0.0}  # failed: zeros
     a = [res.rows[4][f"animation:{n}"] for n in model.animation_unit_names]
     assert float(of[4]["AU26_r"]) == pytest.approx(au_intensities(model, np.array(a))[26], abs=0.006)
     assert float(of[4]["x_8"]) == pytest.approx(det.landmarks[8, 0], abs=0.06)
     c = read_glb(out / "clip_track.glb")
+    assert res.to_gltf(out / "again" / "x.glb", model).read_bytes() == (out / "clip_track.glb").read_bytes()
     times = [r["time_s"] for r in res.rows]
     assert c.n_animations == 1 and c.times.size == 5 and times == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-6)
     np.testing.assert_allclose(c.times, times, atol=1e-6)

@@ -140,21 +140,12 @@ class TrackResult:
     def n_frames(self) -> int:
         return len(self.rows)
 
-    def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
-        """The track as glTF 2.0 binary: the shared shape as the base, the units as morph targets, one
-        keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`; ``model`` default
-        :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
-        """
-        model = given_model(model)
-        return track_glb_bytes(model, self.rows, self.shape)
-
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
-        """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
-        return write_file(path, self.gltf_bytes(model))
-
-    def openface_rows(self) -> list[dict]:
-        """The rows of OpenFace 2.0's CSV, one per frame (:func:`candidefit.photo.openface.openface_row`)."""
-        return self.openface_table
+        """Write the track as glTF 2.0 binary to ``path`` (``.glb``) atomically: the shared shape as the
+        base, the units as morph targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`;
+        ``model`` default :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
+        """
+        return write_file(path, track_glb_bytes(given_model(model), self.rows, self.shape))
 
     @property
     def n_found(self) -> int:
@@ -259,10 +250,7 @@ def track_video(
         loop.warn_unsettled(interrupted, video)
         if track.write_video and interrupted is None:
             _warn_variable_rate(video, [r["time_s"] for r in loop.rows], fps)
-        extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
-                 "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
-                 "openface_table": loop.openface, "openface_columns": loop.openface_columns}
-        return out.commit(loop, wlist, interrupted, extra)
+        return out.commit(loop, wlist, interrupted)
 
 
 #: Frame intervals that spread by more than this fraction of their median (+ 1 ms of timestamp
@@ -301,10 +289,10 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     """The frame loop of :func:`track_video`: fit each frame (``loop``), write its overlay
     (``out``), report it. Returns the signal number when interrupted (KeyboardInterrupt), else
     None; on another exception the output set is discarded and the exception raised."""
+    progress = progress or (lambda done, total: None)
     try:
         out.open()
-        if progress is not None:
-            progress(0, expected)
+        progress(0, expected)
         for index, t_s, frame in frames:
             if max_frames is not None and index >= max_frames:
                 break
@@ -313,17 +301,14 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
             if on_frame is not None:
                 on_frame(index, face)
             loop.settle()
-            if progress is not None:
-                progress(len(loop.rows), expected)
+            progress(len(loop.rows), expected)
         if loop.rows and not any(r["face_found"] for r in loop.rows):  # no result: the earlier set stays
             raise InputError(f"no face found in any of {len(loop.rows)} frames; nothing written", out.video)
-    except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
+    except BaseException as exc:  # an error: raised (track_video discards the set)
         out.abort(exc)
-        return getattr(exc, "signum", int(signal.SIGINT))
-    except BaseException as exc:
-        out.abort(exc)
-        out.fset.discard()
-        raise
+        if not isinstance(exc, KeyboardInterrupt):
+            raise
+        return getattr(exc, "signum", int(signal.SIGINT))  # SIGINT (SIGTERM too, inside signals_raise)
     finally:
         frames.close()
     return None
@@ -530,33 +515,35 @@ class _TrackWriter:
         if self.writer is not None:
             self.writer.__exit__(type(exc), exc, exc.__traceback__)
 
-    def commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None, extra: dict) -> TrackResult:
+    def commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Commit the set of ``loop``'s frames (:meth:`_commit`); interrupted while finishing the
         complete set: the frames are kept as the partial set."""
         try:
-            return self._commit(self.writer, loop, wlist, interrupted, extra)
+            return self._commit(self.writer, loop, wlist, interrupted)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or self.fset.committed:
                 raise
             self.fset.discard()
-            return self._commit(None, loop, wlist, getattr(exc, "signum", int(signal.SIGINT)), extra)
+            return self._commit(None, loop, wlist, getattr(exc, "signum", int(signal.SIGINT)))
         finally:
             self.fset.discard()
 
-    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None, extra: dict) -> TrackResult:
+    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Finish and commit the set: complete (``NAME_track.json``, the table, the verified video), or
         for an interrupted run the separate set ``NAME_track.partial.json`` (table, no video).
         """
-        fset, stem, rows, shape, rejected = self.fset, self.stem, loop.rows, loop.fixed_shape, loop.rejected
-        out_dir = fset.folder
-        partial = interrupted is not None
+        fset, stem, out_dir = self.fset, self.stem, self.fset.folder
         files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
-        warned = _track_warnings(wlist, rejected, rows, loop.changed, loop.given is not None)
-        if partial:
+        warned = _track_warnings(wlist, loop.rejected, loop.rows, loop.changed, loop.given is not None)
+        result = TrackResult(loop.rows, self.columns, loop.fixed_shape, files, warned, loop.rejected,
+                             complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
+                             timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
+                             model_fingerprint=self.model.fingerprint, options=loop.options,
+                             openface_table=loop.openface, openface_columns=loop.openface_columns)
+        if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
-            if not rows:
-                return TrackResult(rows, self.columns, shape, files, warned, rejected, complete=False,
-                                   interrupted=interrupted, **extra)
+            if not loop.rows:
+                return result
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
             base = f"{stem}_track.partial"
         else:
@@ -567,8 +554,6 @@ class _TrackWriter:
         with target:
             self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            result = TrackResult(rows, self.columns, shape, files, warned, rejected, complete=not partial,
-                                 interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
             doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
