@@ -22,7 +22,7 @@ from candidefit.photo.rows import se_columns
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
-__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background", "READERS",
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background",
            "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
 #: Largest result JSON or track manifest read (bytes).
@@ -333,24 +333,17 @@ def _with_background(scene: Scene, background: str | Path | None, notes: list[st
     return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
-#: The reader of each input suffix: ``reader(path, model, face=..., background=...)``.
-READERS: dict[str, Callable[..., Scene]] = {
-    ".json": lambda path, model, face=0, background=None, image=0: read_result(path, model, face, background,
-                                                                               image),
-    ".csv": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
-    ".parquet": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
-}
-
-
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
                background: str | Path | None = None, image: int = 0) -> Scene:
-    """The scene of a result JSON or a track table, by suffix (:data:`READERS`); ``face``, ``image``
-    and ``background`` as for :func:`read_result` (a ``background`` given that cannot be read is an
-    error, a missing default a note)."""
+    """The scene of a result ``.json`` (:func:`read_result`) or a track ``.csv``/``.parquet``
+    (:func:`read_track`); ``face``, ``image`` and ``background`` as for :func:`read_result` (a
+    ``background`` given that cannot be read is an error, a missing default a note)."""
     path = Path(path)
-    reader = READERS.get(path.suffix.lower())
-    if reader is None or path.is_dir():
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".csv", ".parquet") or path.is_dir():
         what = "a folder" if path.is_dir() else f"a {path.suffix or 'suffix-less'} file"
         raise InputError(f"cannot view {what}: give a result .json (candidefit fit -o) or a track .csv or "
                          ".parquet (candidefit track)", path)
-    return reader(path, model, face=face, background=background, image=image)
+    if suffix == ".json":
+        return read_result(path, model, face, background, image)
+    return read_track(path, model, background)

@@ -59,36 +59,24 @@ class PageServer:
         self._server.daemon_threads = True
         self.url = f"http://127.0.0.1:{self._server.server_address[1]}/"
 
-    def serve_forever(self) -> None:
-        """Answer requests until :meth:`shutdown` (from another thread) or an exception."""
-        self._server.serve_forever(poll_interval=0.2)
-
     def serve_until(self, stop: threading.Event | None = None) -> None:
         """Answer requests until Ctrl-C (KeyboardInterrupt propagates) or until ``stop`` is set."""
         if stop is None:
-            self.serve_forever()
+            self._server.serve_forever(poll_interval=0.2)
             return
-        thread = threading.Thread(target=self.serve_forever, daemon=True)
+        thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True)
         thread.start()
         try:
             stop.wait()
         finally:
-            self.shutdown()
+            self._server.shutdown()
             thread.join()
-
-    def shutdown(self) -> None:
-        """Stop :meth:`serve_forever` (from another thread)."""
-        self._server.shutdown()
-
-    def close(self) -> None:
-        """Release the port."""
-        self._server.server_close()
 
     def __enter__(self) -> PageServer:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self._server.server_close()  # releases the port
 
 
 def serve_page(html: str, port: int = 0, ready: Callable[[str], None] | None = None,
