@@ -586,33 +586,27 @@ class VideoOverlayWriter:
         self.atomic = bool(atomic)
         self.frame_size: tuple[int, int] | None = None  # (width, height)
         self.frames_written = 0
-        # while open: the ExitStack that removes or moves the file, and the path being written
-        self._open: tuple[ExitStack, Path] | None = None
-        self._writer: Any = None  # cv2.VideoWriter once the first frame is written
+        self._stack: ExitStack | None = None  # while open: removes or moves the file being written
+        self._tmp = self.path  # the path being written (a temporary file beside path when atomic)
+        self._writer: Any = None  # cv2.VideoWriter or _H264Writer once the first frame is written
 
     def __enter__(self) -> VideoOverlayWriter:
-        self._open_tmp()
-        return self
-
-    def _open_tmp(self) -> Path:
-        """The path being written (a temporary file beside ``path`` when atomic), opened once."""
-        if self._open is not None:
-            return self._open[1]
         stack = ExitStack()
         try:
-            tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
+            self._tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
         except OSError as exc:
             raise cannot_write(self.path, exc) from None
-        self._open = (stack, tmp)
-        return tmp
+        self._stack = stack
+        return self
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
         frame = as_bgr(frame, "a video frame")
         size = (frame.shape[1], frame.shape[0])
-        tmp = self._open_tmp()
+        if self._stack is None:
+            self.__enter__()
         if self._writer is None:
-            self._writer = _open_writer(tmp, self.fourcc, self.fps, size, self.shown_as)
+            self._writer = _open_writer(self._tmp, self.fourcc, self.fps, size, self.shown_as)
             self.frame_size = size
         elif self.frame_size is not None and size != self.frame_size:  # (set with the writer)
             raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
@@ -628,35 +622,33 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _short(self, tmp: Path) -> InputError | None:
+    def _release(self) -> InputError | None:
+        """Finish the file; the error of one that could not be written (None: finished)."""
+        writer, self._writer = self._writer, None
+        try:
+            if writer is not None:
+                with c_stderr_silenced():
+                    writer.release()
+        except OSError as exc:
+            return cannot_write(self.shown_as, exc)
+        return None
+
+    def _short(self) -> InputError | None:
         """The error of a finished file without frames, or that reads back fewer than written."""
         if self.frames_written == 0:
             return InputError("no frames were written; no video file made", path=self.shown_as)
-        n = count_video_frames(tmp)
+        n = count_video_frames(self._tmp)
         if n != self.frames_written:
             return InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
                               "written (disk full?); no video file made", path=self.shown_as)
         return None
 
-    def _release(self) -> InputError | None:
-        """Finish the file; the error of one that could not be written (None: finished)."""
-        writer, self._writer = self._writer, None
-        if writer is None:
-            return None
-        try:
-            with c_stderr_silenced():
-                writer.release()
-        except OSError as exc:
-            return cannot_write(self.shown_as, exc)
-        return None
-
     def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         released = self._release()
-        opened, self._open = self._open, None
-        if opened is None:
+        stack, self._stack = self._stack, None
+        if stack is None:
             return False
-        stack, tmp = opened
-        err = None if exc_type is not None else released or self._short(tmp)
+        err = None if exc_type is not None else released or self._short()
         if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err
