@@ -110,9 +110,15 @@ def _relative_error(face: FaceFit) -> float | None:
     return rmse / rho if rho > 0 and math.isfinite(rmse) else None
 
 
-def _above_usual(value: float, history: deque, factor: float, slack: float) -> bool:
-    """``value`` above ``factor`` × the median of ``history`` + ``slack`` (never with no history)."""
-    return bool(history) and value > factor * float(np.median(history)) + slack
+#: A frame's relative error is unusual above ``ERROR_FACTOR`` × the median of the last
+#: :data:`HISTORY` accepted frames' + ``ERROR_SLACK``; a warm fit's camera scale must lie within
+#: ``SCALE_FACTOR`` of theirs (docs/tracking.md).
+ERROR_FACTOR, ERROR_SLACK, SCALE_FACTOR, HISTORY = 2.0, 0.01, 1.5, 10
+
+
+def _unusual(value: float, history: deque) -> bool:
+    """``value`` above ``ERROR_FACTOR`` × the median of ``history`` + ``ERROR_SLACK`` (never with no history)."""
+    return bool(history) and value > ERROR_FACTOR * float(np.median(history)) + ERROR_SLACK
 
 
 def camera_scale(result: FitResult) -> float | None:
@@ -127,19 +133,16 @@ def camera_scale(result: FitResult) -> float | None:
 
 class WarmStartGuard:
     """Accepts a warm-started fit only if it is finite and in front of the camera, its error
-    ``rmse / ρ`` at most ``error_factor`` × the median of the last ``history`` accepted frames
-    (+ ``error_slack``), its camera scale within ``scale_factor`` of theirs, and its mesh inside
-    the face box widened by ``box_margin`` (docs/tracking.md); :meth:`reset` after a frame without
-    a face. ``anchor`` is the last cold fit: the warm start starts from its actions, not from the
-    previous frame's (chained warm starts drift on a still face: docs/research/uncertainty.md).
+    ``rmse / ρ`` not unusual (:data:`ERROR_FACTOR`), its camera scale within :data:`SCALE_FACTOR`
+    of the accepted frames', and its mesh inside the face box widened by its size on every side
+    (docs/tracking.md); :meth:`reset` after a frame without a face. ``anchor`` is the last cold fit:
+    the warm start starts from its actions, not from the previous frame's (chained warm starts drift
+    on a still face: docs/research/uncertainty.md).
     """
 
-    def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
-                 box_margin: float = 1.0, history: int = 10):
-        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
-        self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
-        self._errors: deque[float] = deque(maxlen=self.history)
-        self._scales: deque[float] = deque(maxlen=self.history)
+    def __init__(self) -> None:
+        self._errors: deque[float] = deque(maxlen=HISTORY)
+        self._scales: deque[float] = deque(maxlen=HISTORY)
         self.anchor: FitResult | None = None
 
     def reset(self) -> None:
@@ -166,21 +169,25 @@ class WarmStartGuard:
         if not (np.all(np.isfinite(verts)) and math.isfinite(r.diagnostics.reprojection_rmse_px)) or scale is None:
             return "not finite"
         rho = rms_radius(r.mesh.landmarks)
-        if _above_usual(r.diagnostics.reprojection_rmse_px / max(rho, 1e-12), self._errors, self.error_factor,
-                        self.error_slack):
+        if _unusual(r.diagnostics.reprojection_rmse_px / max(rho, 1e-12), self._errors):
             return "fit error"
         if self._scales:
             ratio = scale / float(np.median(self._scales))
-            if not (1.0 / self.scale_factor <= ratio <= self.scale_factor):
+            if not (1.0 / SCALE_FACTOR <= ratio <= SCALE_FACTOR):
                 return "camera scale"
         lo, hi = np.array(face.box[:2]), np.array(face.box[2:])
-        margin = self.box_margin * (hi - lo)
+        margin = hi - lo  # the box widened by its size on every side
         if np.any(verts < lo - margin) or np.any(verts > hi + margin):
             return "mesh outside the face box"
         return None
 
 
-def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | None:
+#: The redetection policy's box content: ``PATCH`` pixels square, correlating at least ``MIN_SIMILARITY``
+#: with the previous frame's; the box is held still while it would move by at most ``HOLD`` widths.
+PATCH, MIN_SIMILARITY, HOLD = 24, 0.5, 0.02
+
+
+def _patch(image: np.ndarray, box: Sequence[float], size: int = PATCH) -> np.ndarray | None:
     """The grey content of ``box`` resized to ``size``×``size``, zero mean and unit norm (None
     if the box is empty or flat)."""
     import cv2
@@ -201,19 +208,15 @@ def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | N
 class RedetectionPolicy:
     """When :func:`~candidefit.photo.tracking.track_video` runs the face detector: no face in the
     previous frame, ``every`` frames since the last detection, the box leaving the frame, its grey
-    content (``patch`` pixels square) correlating below ``min_similarity`` with the previous
-    frame's, or a tracked fit that is suspect (:meth:`lost`). Otherwise the landmarks are placed in
-    the previous landmarks' box, held still while it would move by at most ``hold`` widths
-    (docs/tracking.md).
+    content correlating below :data:`MIN_SIMILARITY` with the previous frame's, or a tracked fit
+    that is suspect (:meth:`lost`). Otherwise the landmarks are placed in the previous landmarks'
+    box, held still while it would move by at most :data:`HOLD` widths (docs/tracking.md).
     """
 
-    def __init__(self, every: int = DETECT_EVERY_DEFAULT, min_similarity: float = 0.5, error_factor: float = 2.0,
-                 error_slack: float = 0.01, history: int = 10, patch: int = 24, hold: float = 0.02):
+    def __init__(self, every: int = DETECT_EVERY_DEFAULT):
         if isinstance(every, bool) or not float(every).is_integer() or int(every) < 1:
             raise InputError(f"detect_every must be an integer of at least 1, got {every!r}", param="detect_every")
-        self.every, self.min_similarity = int(every), float(min_similarity)
-        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
-        self.history, self.patch, self.hold = int(history), int(patch), float(hold)
+        self.every = int(every)
         self.reset()
 
     def reset(self) -> None:
@@ -222,7 +225,7 @@ class RedetectionPolicy:
         self._box: tuple[float, float, float, float] | None = None
         self._relation: np.ndarray | None = None
         self._reference: np.ndarray | None = None
-        self._errors: deque[float] = deque(maxlen=self.history)
+        self._errors: deque[float] = deque(maxlen=HISTORY)
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
                                                                     str | None]:
@@ -236,8 +239,8 @@ class RedetectionPolicy:
         x0, y0, x1, y1 = self._box
         if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
             return None, "box leaving the frame"
-        now = _patch(image, self._box, self.patch)
-        if now is None or self._reference is None or float(now @ self._reference) < self.min_similarity:
+        now = _patch(image, self._box)
+        if now is None or self._reference is None or float(now @ self._reference) < MIN_SIMILARITY:
             return None, "box content changed"
         return self._box, None
 
@@ -252,7 +255,7 @@ class RedetectionPolicy:
         err = _relative_error(face)
         if err is None:
             return "not finite"
-        if _above_usual(err, self._errors, self.error_factor, self.error_slack):
+        if _unusual(err, self._errors):
             return "fit error"
         return None
 
@@ -271,9 +274,9 @@ class RedetectionPolicy:
             self._box = _float_box(face.box)
         else:
             box = np.asarray(self.face_box(face.landmarks))
-            if self._box is None or np.abs(box - self._box).max() > self.hold * (self._box[2] - self._box[0]):
+            if self._box is None or np.abs(box - self._box).max() > HOLD * (self._box[2] - self._box[0]):
                 self._box = _float_box(box)
-        self._reference = _patch(image, self._box, self.patch)
+        self._reference = _patch(image, self._box)
         err = _relative_error(face)
         if err is not None:
             self._errors.append(err)
