@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -159,12 +158,11 @@ def _det(box, conf=1.0):
     return Detection(box=box, landmarks=np.zeros((68, 2)), confidence=conf)
 
 
-def test_detection_to_dict_roundtrips_json():
+def test_detection_holds_floats_and_its_own_landmarks():
     lm = np.arange(136, dtype=float).reshape(68, 2)
     d = Detection(box=(1, 2, 30, 40), landmarks=lm, confidence=0.5)
-    data = json.loads(json.dumps(d.to_dict()))
-    assert data["box"] == [1.0, 2.0, 30.0, 40.0] and data["scheme"] == "ibug68" and data["confidence"] == 0.5
-    assert np.array_equal(np.array(data["landmarks"]), lm)
+    assert d.box == (1.0, 2.0, 30.0, 40.0) and d.scheme == "ibug68" and d.confidence == 0.5
+    assert all(type(v) is float for v in d.box) and np.array_equal(d.landmarks, lm)
     assert not d.landmarks.flags.writeable
     lm[0, 0] = 99  # the detection holds its own copy
     assert d.landmarks[0, 0] == 0

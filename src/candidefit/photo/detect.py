@@ -88,15 +88,6 @@ class Detection:
         """Box area in square pixels."""
         return (self.box[2] - self.box[0]) * (self.box[3] - self.box[1])
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-serialisable form: ``box`` list, ``landmarks`` list of [x, y], ``scheme``, ``confidence``."""
-        return {
-            "box": [float(v) for v in self.box],
-            "landmarks": self.landmarks.tolist(),
-            "scheme": self.scheme,
-            "confidence": self.confidence,
-        }
-
 
 @runtime_checkable
 class LandmarkDetector(Protocol):
