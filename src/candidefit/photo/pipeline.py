@@ -115,12 +115,6 @@ def _float_box(box) -> tuple[float, float, float, float]:
     return float(x0), float(y0), float(x1), float(y1)
 
 
-def _landmarks_box(landmarks: np.ndarray) -> tuple[float, float, float, float]:
-    from candidefit.photo.detect import landmarks_box
-
-    return _float_box(landmarks_box(landmarks))
-
-
 def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | None
                     ) -> tuple[np.ndarray | None, str | None, tuple[int, int], tuple[str, ...]]:
     """:func:`fit_image`'s picture (None without one), its stored path (None for an array), its
@@ -247,7 +241,9 @@ def fit_image(
     n_detected: int | None = None  # None: no detection ran
     if landmarks is not None:
         lm, sch, timing["landmarks"] = _given_landmarks(landmarks, scheme, model)
-        found = [(lm, sch, _landmarks_box(lm), None, "landmarks",
+        from candidefit.photo.detect import landmarks_box
+
+        found = [(lm, sch, landmarks_box(lm), None, "landmarks",
                   {"detection": None, "landmarks": timing["landmarks"]})]
     else:
         found, n_detected = _detected_faces(img, detector, model, timing, search, start)

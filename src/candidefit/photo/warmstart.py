@@ -20,7 +20,8 @@ from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitParameters, FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, _landmarks_box, fit_image
+from candidefit.photo.detect import landmarks_box
+from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, fit_image
 
 __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
            "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK", "WARM_ITERATIONS",
@@ -267,7 +268,7 @@ class RedetectionPolicy:
             self.reset()
             return
         if detected or self._relation is None:
-            lb = np.asarray(_landmarks_box(face.landmarks), dtype=float)
+            lb = landmarks_box(face.landmarks)
             size = np.maximum(lb[2:] - lb[:2], 1e-9)
             self._last_detection = index
             self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
@@ -297,7 +298,7 @@ class RedetectionPolicy:
         """The box ``(x0, y0, x1, y1)`` of a tracked face: its landmarks' box mapped as the last
         detection's box sat around its landmarks.
         """
-        lb = np.asarray(_landmarks_box(landmarks), dtype=float)
+        lb = landmarks_box(landmarks)
         if self._relation is None:
             return _float_box(lb)
         size = np.maximum(lb[2:] - lb[:2], 1e-9)
@@ -305,11 +306,10 @@ class RedetectionPolicy:
 
 
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
-                fixed_shape: np.ndarray | None, fitters: Fitters | None = None) -> ImageFit:
+                fixed_shape: np.ndarray | None, fitters: Fitters) -> ImageFit:
     """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
     face = fit.faces[0]
     t = time.perf_counter()
-    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
     res = fitters.fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), options=options,
                                 image_size=fit.image_size, fixed_shape=fixed_shape)
     t_fit = time.perf_counter() - t

@@ -63,10 +63,7 @@ def page_data(scene: Scene, model: CandideModel) -> dict[str, Any]:
     ``image_size``, ``frames``, ``notes``, ``mesh_color``."""
     bg = scene.background
     scale = 1.0 if bg is None else bg.scale
-    size = None if scene.image_size is None else [round(scene.image_size[0] * scale),
-                                                  round(scene.image_size[1] * scale)]
-    if bg is not None:
-        size = [bg.width, bg.height]
+    size = [bg.width, bg.height] if bg is not None else None if scene.image_size is None else list(scene.image_size)
     image = None if bg is None else {"src": _jpeg_url(bg.jpeg), "width": bg.width, "height": bg.height}
     images = scene.frame_images
     frame_images = [] if images is None else [{"src": _jpeg_url(j), "frame": k}
