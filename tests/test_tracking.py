@@ -596,7 +596,7 @@ def test_redetection_rule_lost_face_box_leaving_and_schedule(annotated_face):
     policy.record(1, image, None, detected=False)  # no face: the next frame is detected
     assert policy.tracking_box(2, image) == (None, None)
     for bad in (0, -1, 2.5, True):
-        with pytest.raises(InputError, match="detect_every must be an integer of at least 1") as exc:
+        with pytest.raises(InputError, match="detect_every must be a whole number >= 1") as exc:
             RedetectionPolicy(every=bad)
         assert exc.value.param == "detect_every"
     assert RedetectionPolicy().every == DETECT_EVERY_DEFAULT

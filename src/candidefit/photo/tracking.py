@@ -227,9 +227,8 @@ def track_video(
         if hook is not None and not callable(hook):
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     identity = _check_identity(track.identity, model)  # before the output folder is made
-    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
+    # a detector that cannot place landmarks in a box can only scan: every frame is detected
+    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")

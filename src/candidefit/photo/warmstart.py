@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.fit.checks import rms_radius
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
@@ -215,9 +215,7 @@ class RedetectionPolicy:
     """
 
     def __init__(self, every: int = DETECT_EVERY_DEFAULT):
-        if isinstance(every, bool) or not float(every).is_integer() or int(every) < 1:
-            raise InputError(f"detect_every must be an integer of at least 1, got {every!r}", param="detect_every")
-        self.every = int(every)
+        self.every = whole_number(every, "detect_every")
         self.reset()
 
     def reset(self) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,8 +87,7 @@ def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
     jpegs: list[Background] = []
     indices: list[int] = []
     size = 0
-    frames = iter_video_frames(video, start=kept[0])
-    try:
+    with closing(iter_video_frames(video, start=kept[0])) as frames:
         for index, _, image in frames:
             if index > kept[-1] or size >= MAX_TRACK_IMAGE_BYTES:
                 break
@@ -95,8 +95,6 @@ def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
                 jpegs.append(encode_jpeg(image, TRACK_IMAGE_SIDE, TRACK_JPEG_QUALITY, video, True))
                 indices.append(index)
                 size += len(jpegs[-1].jpeg)
-    finally:
-        frames.close()
     notes = _notes(kept, indices, stride, size)
     return FrameImages(tuple(b.jpeg for b in jpegs), tuple(indices), jpegs[0], stride, notes)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -298,11 +299,8 @@ def read_background(path: str | Path) -> Background:
     path = Path(path)
     video = is_video_name(path)
     if video:
-        frames = iter_video_frames(path)
-        try:
-            _, _, image = next(frames)
-        finally:
-            frames.close()
+        with closing(iter_video_frames(path)) as frames:
+            image = next(frames)[2]
     else:
         image = read_image(path)
     return encode_jpeg(image, MAX_BACKGROUND_SIDE, _JPEG_QUALITY, path, video)
