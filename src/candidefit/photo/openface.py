@@ -162,19 +162,19 @@ def openface_row(model: CandideModel, columns: Sequence[str], frame: int, time_s
     every value 0); ``animation`` overrides the result's actions (smoothed)."""
     out: dict[str, Any] = dict.fromkeys(columns, 0)
     out.update(frame=int(frame) + 1, face_id=int(face_id), timestamp=round(float(time_s), 6))
-    r = face.result if face is not None else None
-    if face is None or r is None or r.pose is None:
+    pose = None if face is None else face.result.pose
+    if face is None or pose is None:
         out["confidence"] = 0.0
         return out
-    R = rotation_from_euler(r.pose.yaw, r.pose.pitch, r.pose.roll) @ R_FRONTAL
+    R = rotation_from_euler(pose.yaw, pose.pitch, pose.roll) @ R_FRONTAL
     rx, ry, rz = openface_euler(R)
-    tx, ty, tz = (float(v) * mm_per_unit(model) for v in r.pose.translation)
+    tx, ty, tz = (float(v) * mm_per_unit(model) for v in pose.translation)
     out.update(confidence=openface_confidence(face), success=1, pose_Tx=tx, pose_Ty=ty, pose_Tz=tz, pose_Rx=rx,
                pose_Ry=ry, pose_Rz=rz)
     if "x_0" in out and face.scheme == "ibug68":
         for i, (x, y) in enumerate(np.asarray(face.landmarks, dtype=float)[:68]):
             out[f"x_{i}"], out[f"y_{i}"] = float(x), float(y)
-    a = r.parameters.a if animation is None else animation
+    a = face.result.parameters.a if animation is None else animation
     for au, v in au_intensities(model, a).items():
         out[f"AU{au:02d}_r"] = v
         out[f"AU{au:02d}_c"] = int(v >= PRESENT_FROM)

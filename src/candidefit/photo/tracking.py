@@ -485,9 +485,10 @@ class _TrackWriter:
     files ``track`` asks for (:meth:`commit`)."""
 
     def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
-        from candidefit.photo.imaging import VideoOverlayWriter
+        from candidefit.photo.imaging import VideoOverlayWriter, mesh_edges
 
         self.video, self.stem, self.model, self.track = video, stem, model, track
+        self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                             previous=[f"{stem}_track.partial.json"])
@@ -505,9 +506,16 @@ class _TrackWriter:
             self.writer.__enter__()
 
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
-        """Append a frame with the face's wireframe to the overlay video."""
-        if self.writer is not None:
-            self.writer.write(_frame_overlay(frame, face, self.model, animation))
+        """Append a frame with the face's wireframe (of the smoothed actions, if given) to the overlay video."""
+        if self.writer is None:
+            return
+        if face is not None:
+            from candidefit.photo.imaging import draw_overlay
+
+            r = face.result
+            v = r.mesh.v_hat if animation is None else self.model.deform(r.parameters.s, animation)
+            frame = draw_overlay(frame, r.camera.project(v), self.edges, r.mesh.landmarks, r.mesh.projected_landmarks)
+        self.writer.write(frame)
 
     def abort(self, exc: BaseException) -> None:
         """Close the overlay video after ``exc`` (it is not kept)."""
@@ -583,14 +591,3 @@ class _TrackWriter:
                 warnings_out.append(f"no glTF written: {exc.message}")
                 return
             files["gltf"] = _write_file(target, f"{base}.glb", data)
-
-def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
-    """A video frame with the face's wireframe (with the smoothed actions, if given)."""
-    from candidefit.photo.imaging import draw_overlay, mesh_edges
-
-    if face is None:
-        return frame
-    r = face.result
-    v = r.mesh.v_hat if animation is None else model.deform(r.parameters.s, animation)
-    pts = r.camera.project(v)
-    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)
