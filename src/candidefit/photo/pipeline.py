@@ -93,22 +93,6 @@ class ImageFit:
 # --------------------------------------------------------------------------- fitting photos
 
 
-def _load_image(image, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> tuple[np.ndarray, str | None, tuple[str, ...]]:
-    """The BGR image, its stored path (None for an array) and the warnings of reading it (also issued)."""
-    from candidefit.photo.imaging import as_bgr, read_image
-
-    if not isinstance(image, (str, Path)):
-        return as_bgr(image, "an image"), None, ()
-    from candidefit.util.paths import stored_path
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        img = read_image(image, max_pixels)
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return img, stored_path(image), tuple(str(w.message) for w in caught)
-
-
 def _float_box(box) -> tuple[float, float, float, float]:
     """A box ``(x0, y0, x1, y1)`` as four floats."""
     x0, y0, x1, y1 = box
@@ -118,10 +102,20 @@ def _float_box(box) -> tuple[float, float, float, float]:
 def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | None
                     ) -> tuple[np.ndarray | None, str | None, tuple[int, int], tuple[str, ...]]:
     """:func:`fit_image`'s picture (None without one), its stored path (None for an array), its
-    ``(width, height)`` and the warnings of reading it."""
+    ``(width, height)`` and the warnings of reading it (also issued)."""
+    from candidefit.photo.imaging import as_bgr, read_image
+    from candidefit.util.paths import stored_path
+
+    if isinstance(image, (str, Path)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            img = read_image(image, max_pixels)
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return img, stored_path(image), (int(img.shape[1]), int(img.shape[0])), tuple(str(w.message) for w in caught)
     if image is not None:
-        img, source, warned = _load_image(image, max_pixels)
-        return img, source, (int(img.shape[1]), int(img.shape[0])), warned
+        img = as_bgr(image, "an image")
+        return img, None, (int(img.shape[1]), int(img.shape[0])), ()
     if image_size is None or not have_landmarks:
         raise InputError("without an image, give landmarks and image_size (width, height)", param="image_size")
     size = (int(image_size[0]), int(image_size[1]))

@@ -5,7 +5,7 @@ Unreadable rows are shown as far as they can be read and counted in one note."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -247,7 +247,12 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
         background = video
         notes.extend(note)
     numbers = [r["frame"] for r in rows]
-    loaded = _load_background(background, notes, strict, lambda p: _track_images(p, numbers))
+
+    def read(p: str | Path) -> FrameImages | Background:  # the video frames of the rows, or a photo
+        wanted = [int(n) for n in numbers if n is not None]
+        return read_frame_images(p, wanted) if is_video_name(p) else read_background(p)
+
+    loaded = _load_background(background, notes, strict, read)
     images = loaded if isinstance(loaded, FrameImages) else None
     bg = images.first if images is not None else loaded
     notes.extend(() if images is None else images.notes)
@@ -260,13 +265,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if all(f.projection is None for f in frames):
         notes.append(f"none of the {len(frames)} rows has a face with a head pose: no mesh over the video")
     return Scene(shown_path(path.name), "track", frames, image_size, bg, tuple(notes), images)
-
-
-def _track_images(path: str | Path, numbers: Sequence[float | None]) -> FrameImages | Background:
-    """The video frames of the rows (numbered ``numbers``) of a video, or the photo ``path``."""
-    if Path(path).suffix.lower() in VIDEO_SUFFIXES:
-        return read_frame_images(path, [int(n) for n in numbers if n is not None])
-    return read_background(path)
 
 
 def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str]]:
