@@ -221,7 +221,8 @@ class RedetectionPolicy:
     def reset(self) -> None:
         """Forget the face (the next frame is detected)."""
         self._last_detection: int | None = None
-        self._box: tuple[float, float, float, float] | None = None
+        #: the face's box in the last frame with a face (None after a frame without a face)
+        self.box: tuple[float, float, float, float] | None = None
         self._relation: np.ndarray | None = None
         self._reference: np.ndarray | None = None
         self._errors: deque[float] = deque(maxlen=HISTORY)
@@ -232,16 +233,16 @@ class RedetectionPolicy:
         to be lost (``'box leaving the frame'``, ``'box content changed'``; None when tracked or the
         detection is due).
         """
-        if self._box is None or self._last_detection is None or index - self._last_detection >= self.every:
+        if self.box is None or self._last_detection is None or index - self._last_detection >= self.every:
             return None, None
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = self._box
+        x0, y0, x1, y1 = self.box
         if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
             return None, "box leaving the frame"
-        now = _patch(image, self._box)
+        now = _patch(image, self.box)
         if now is None or self._reference is None or float(now @ self._reference) < MIN_SIMILARITY:
             return None, "box content changed"
-        return self._box, None
+        return self.box, None
 
     def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
         """Why a tracked frame's fit is not trusted (``'no face'``, ``'warm start rejected'``, ``'fit
@@ -270,27 +271,22 @@ class RedetectionPolicy:
             size = np.maximum(lb[2:] - lb[:2], 1e-9)
             self._last_detection = index
             self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
-            self._box = _float_box(face.box)
+            self.box = _float_box(face.box)
         else:
             box = np.asarray(self.face_box(face.landmarks))
-            if self._box is None or np.abs(box - self._box).max() > HOLD * (self._box[2] - self._box[0]):
-                self._box = _float_box(box)
-        self._reference = _patch(image, self._box)
+            if self.box is None or np.abs(box - self.box).max() > HOLD * (self.box[2] - self.box[0]):
+                self.box = _float_box(box)
+        self._reference = _patch(image, self.box)
         err = _relative_error(face)
         if err is not None:
             self._errors.append(err)
-
-    @property
-    def box(self) -> tuple[float, float, float, float] | None:
-        """The face's box in the last frame with a face (None after a frame without a face)."""
-        return self._box
 
     @property
     def face_size(self) -> float | None:
         """Width (px) of the face's box in the last frame with a face (the size its re-detection
         scans for, :meth:`candidefit.photo.detect.DlibDetector.detect_sized`); None after a frame
         without a face."""
-        return None if self._box is None else float(self._box[2] - self._box[0])
+        return None if self.box is None else float(self.box[2] - self.box[0])
 
     def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
         """The box ``(x0, y0, x1, y1)`` of a tracked face: its landmarks' box mapped as the last
