@@ -84,11 +84,10 @@ def _nan_float(value) -> float:
     return math.nan if value is None else float(value)
 
 
-def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None,
-              shape: np.ndarray | None = None, animation: np.ndarray | None = None,
+def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None, animation: np.ndarray | None = None,
               shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
-    """One row of the per-frame table (NaN without a face); ``shape``/``animation`` override the
-    result's (fixed shape, smoothed actions: ``e_flip`` is then the smoothed mesh's);
+    """One row of the per-frame table (NaN without a face); ``animation`` overrides the result's
+    actions (smoothed: ``e_flip`` is then the smoothed mesh's);
     ``warm_start``: the warm-started fit was kept; ``detected``: the frame was scanned by the face
     detector; ``warnings``: the face's sanity-check codes (:func:`warning_codes`).
     """
@@ -102,7 +101,7 @@ def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | No
     r = face.result
     row.update(box_x0=face.box[0], box_y0=face.box[1], box_x1=face.box[2], box_y1=face.box[3],
                confidence=np.nan if face.confidence is None else face.confidence, **result_columns(r, model))
-    s = r.parameters.s if shape is None else shape
+    s = r.parameters.s
     a = r.parameters.a if animation is None else animation
     if animation is not None:  # the folds of the mesh the row describes (smoothed actions)
         v = model.deform(s, a)

@@ -362,7 +362,7 @@ class _FrameLoop:
             self.guard.reset()
             if self.smoother is not None:
                 self.smoother.reset()
-        self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
+        self.rows.append(frame_row(self.model, index, t_s, face, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
         return face, animation

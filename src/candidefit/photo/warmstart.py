@@ -327,24 +327,22 @@ def _fit_in_box(frame, detector, box: Sequence[float], model: CandideModel, opti
 
 
 def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions, previous: FitResult | None,
-                      guard: WarmStartGuard | None, start: FrameStart | None = None, *,
-                      leak: float = WARM_START_LEAK, min_score: float | None = None,
+                      guard: WarmStartGuard, start: FrameStart | None = None, *, min_score: float | None = None,
                       box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame: ``(fit, warm, rejected)``, warm-started from ``previous`` (None:
     cold; the guard's ``anchor``, the last cold fit, when it has one) unless ``guard`` rejects it
     (then fitted cold, ``rejected`` its reason; a cold fit becomes the anchor).
 
     ``start``: the fixed shape, the expected face size and the Fitters (its ``initial`` is
-    :func:`warm_start_point` of ``previous`` with ``leak``); ``box``: track instead of detecting,
+    :func:`warm_start_point` of ``previous``); ``box``: track instead of detecting,
     the landmarks placed in this box by ``detector.landmarks_in`` (``confidence`` None, ``source``
     ``'tracker'``).
     """
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
-    if previous is not None and guard is not None and guard.anchor is not None:
+    if previous is not None and guard.anchor is not None:
         previous = guard.anchor
-    start = replace(start, initial=warm_start_point(previous, leak) if previous is not None else None,
-                    fitters=fitters)
+    start = replace(start, initial=warm_start_point(previous) if previous is not None else None, fitters=fitters)
     opts = warm_options(options) if start.initial is not None else options
     if box is None:
         fit = fit_image(frame, detector, model=model, options=opts, search=FaceSearch(min_score=min_score),
@@ -352,14 +350,13 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     else:
         fit = _fit_in_box(frame, detector, box, model, opts, start)
     if not fit.faces or start.initial is None:
-        if fit.faces and guard is not None:
+        if fit.faces:
             guard.anchor = fit.faces[0].result
         return fit, False, None
     fit = _ran_its_iterations(fit)
-    reason = guard.rejection(fit.faces[0]) if guard is not None else None
+    reason = guard.rejection(fit.faces[0])
     if reason is None:
         return fit, True, None
     cold = _refit_cold(fit, model, options, start.fixed_shape, fitters)
-    if guard is not None:
-        guard.anchor = cold.faces[0].result
+    guard.anchor = cold.faces[0].result
     return cold, False, reason
