@@ -148,11 +148,10 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
 
 
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
-                 all_faces: bool = False, score_margin: float = SCORE_MARGIN,
-                 near: Sequence[float] | None = None) -> list[Detection]:
+                 all_faces: bool = False, near: Sequence[float] | None = None) -> list[Detection]:
     """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score, no score,
     counts as ``min_score``); the pick is the largest
-    box among those scoring at least ``best − score_margin`` (size decides between faces of similar
+    box among those scoring at least ``best −`` :data:`SCORE_MARGIN` (size decides between faces of similar
     evidence); ``all_faces``: every kept detection, the pick first, then largest first. ``near``: the
     box of a tracked face; the pick is then the kept detection overlapping it most if their IoU is
     above :data:`NMS_IOU` (the same face).
@@ -164,7 +163,7 @@ def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_D
     if not kept:
         return []
     best = max(score[id(d)] for d in kept)
-    pick = next(d for d in kept if score[id(d)] >= best - score_margin)  # the largest such
+    pick = next(d for d in kept if score[id(d)] >= best - SCORE_MARGIN)  # the largest such
     if near is not None:  # the box's two corners are the "landmarks" whose box it is
         pick = select_by_overlap(kept, np.reshape(np.asarray(near, dtype=float), (2, 2)), NMS_IOU) or pick
     return [pick] + [d for d in kept if d is not pick] if all_faces else [pick]
@@ -257,18 +256,17 @@ class SizedDetector(Protocol):
         ...
 
 
-def pyramid_levels(image_side: int, face_size: float | None = None,
-                   min_face_fraction: float = AUTO_MIN_FACE_FRACTION, sized_face_px: float = SIZED_FACE_PX,
-                   min_face_px: float = HOG_MIN_FACE_PX) -> int:
+def pyramid_levels(image_side: int, face_size: float | None = None) -> int:
     """The levels ``m`` of dlib's pyramid a scan skips (scale ``PYRAMID_STEP**m``): the most that keep
-    every face of ``min_face_fraction`` of the image's longer side findable, or with ``face_size``
-    that face at least ``sized_face_px`` wide; never negative.
+    every face of :data:`AUTO_MIN_FACE_FRACTION` of the image's longer side findable (the HOG
+    detector finds faces of ``HOG_MIN_FACE_PX``), or with ``face_size`` that face at least
+    :data:`SIZED_FACE_PX` wide; never negative.
 
     >>> pyramid_levels(640), pyramid_levels(2000)
     (0, 4)
     """
-    ratio = float(face_size) / sized_face_px if face_size is not None else \
-        min_face_fraction * float(image_side) / min_face_px
+    ratio = float(face_size) / SIZED_FACE_PX if face_size is not None else \
+        AUTO_MIN_FACE_FRACTION * float(image_side) / HOG_MIN_FACE_PX
     if not (math.isfinite(ratio) and ratio > 1.0):
         return 0
     return int(math.floor(math.log(ratio) / -math.log(PYRAMID_STEP) + 1e-9))

@@ -44,12 +44,12 @@ def is_video_name(name: str | os.PathLike) -> bool:
     return os.path.splitext(os.fspath(name))[1].lower() in VIDEO_SUFFIXES
 
 
-def skipped_files_line(folder: str | os.PathLike, names: list[str], why: str, examples: int = 3) -> str | None:
+def skipped_files_line(folder: str | os.PathLike, names: list[str], why: str) -> str | None:
     """The one line that says which files of ``folder`` were left out: ``FOLDER: skipped N
-    file(s) (WHY): a, b, c, …``; None when ``names`` is empty."""
+    file(s) (WHY): a, b, c, …`` (three named); None when ``names`` is empty."""
     if not names:
         return None
-    shown = ", ".join(names[:examples]) + (", …" if len(names) > examples else "")
+    shown = ", ".join(names[:3]) + (", …" if len(names) > 3 else "")
     return f"{os.fspath(folder)}: skipped {len(names)} file{'s' if len(names) != 1 else ''} ({why}): {shown}"
 
 
@@ -325,14 +325,11 @@ def draw_overlay(
     projected_landmarks: np.ndarray | None = None,
     *,
     thickness: int | None = None,
-    mesh_color: tuple[int, int, int] = MESH_COLOR,
-    landmark_color: tuple[int, int, int] = LANDMARK_COLOR,
-    projected_color: tuple[int, int, int] = PROJECTED_COLOR,
-    residual_color: tuple[int, int, int] = RESIDUAL_COLOR,
 ) -> np.ndarray:
     """A copy of ``image`` with the wireframe (``mesh_points`` (N, 2) joined by ``edges``), the
     ``landmarks`` as dots (NaN rows skipped) and their fitted positions ``projected_landmarks`` as
-    crosses, each joined to its landmark; ``thickness`` default :func:`line_thickness`.
+    crosses, each joined to its landmark (colours: :data:`MESH_COLOR`, ...); ``thickness`` default
+    :func:`line_thickness`.
     """
     cv2 = _cv2()
     out = as_bgr(image).copy()
@@ -349,7 +346,7 @@ def draw_overlay(
     if e.size and (e.min() < 0 or e.max() >= len(mesh)):
         bad = int(e.max()) if e.max() >= len(mesh) else int(e.min())
         raise InputError(f"edges refer to vertex {bad}, but there are {len(mesh)} mesh points")
-    _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], mesh_color, t)
+    _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], MESH_COLOR, t)
 
     lm = None if landmarks is None else _points(landmarks, "landmarks", allow_nan=True)
     pj = None if projected_landmarks is None else _points(projected_landmarks, "projected landmarks", allow_nan=True)
@@ -357,17 +354,17 @@ def draw_overlay(
         if len(lm) != len(pj):
             raise InputError(f"{len(lm)} landmarks but {len(pj)} projected landmarks")
         both = np.all(np.isfinite(lm), axis=1) & np.all(np.isfinite(pj), axis=1)
-        _draw_segments(cv2, out, lm[both], pj[both], residual_color, max(1, t // 2))
+        _draw_segments(cv2, out, lm[both], pj[both], RESIDUAL_COLOR, max(1, t // 2))
     if pj is not None:
         p = pj[np.all(np.isfinite(pj), axis=1)]
         r = 2.0 * t + 1.0  # half-size of a cross
         dx, dy = np.array([r, 0.0]), np.array([0.0, r])
         ends_a, ends_b = np.concatenate([p - dx, p - dy]), np.concatenate([p + dx, p + dy])
-        _draw_segments(cv2, out, ends_a, ends_b, projected_color, t)
+        _draw_segments(cv2, out, ends_a, ends_b, PROJECTED_COLOR, t)
     if lm is not None:
         p = lm[np.all(np.isfinite(lm), axis=1)]
         # OpenCV draws thick lines with round caps: a zero-length segment is a filled disc.
-        _draw_segments(cv2, out, p, p, landmark_color, 2 * t + 1)
+        _draw_segments(cv2, out, p, p, LANDMARK_COLOR, 2 * t + 1)
     return out
 
 

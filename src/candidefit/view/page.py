@@ -25,9 +25,9 @@ MESH_COLOR = (0, 229, 255)
 DIGITS = 7
 
 
-def _round(values: Any, digits: int = DIGITS) -> list:
-    """``values`` as a flat list of floats of ``digits`` significant digits (JSON-able)."""
-    return [float(f"{x:.{digits}g}") for x in np.asarray(values, dtype=float).ravel()]
+def _round(values: Any) -> list:
+    """``values`` as a flat list of floats of :data:`DIGITS` significant digits (JSON-able)."""
+    return [float(f"{x:.{DIGITS}g}") for x in np.asarray(values, dtype=float).ravel()]
 
 
 def sparse_columns(M: np.ndarray) -> list[list[float]]:
