@@ -112,21 +112,19 @@ def _face_thickness(shape, landmarks: np.ndarray) -> int:
     return max(1, min(line_thickness(shape), int(round(extent / 150.0))))
 
 
-def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.ndarray | None = None,
-                  thickness: int | None = None) -> np.ndarray:
-    """A new BGR image: ``image`` (default ``fit.image``) with every fitted face drawn (wireframe
-    with ``model``'s triangles, landmarks as dots, fitted positions as crosses)."""
+def overlay_image(fit: ImageFit, model: CandideModel | None = None) -> np.ndarray:
+    """A new BGR image: ``fit.image`` with every fitted face drawn (wireframe with ``model``'s
+    triangles, landmarks as dots, fitted positions as crosses)."""
     from candidefit.photo.imaging import draw_overlay, mesh_edges
 
-    out = fit.image if image is None else image
+    out = fit.image
     if out is None:
         raise InputError("no image to draw the overlay on")
     for face in fit.faces:  # a few faces per image
         r = face.result
         edges = mesh_edges(model.triangles if model is not None else r.mesh.triangles)
-        t = thickness if thickness is not None else _face_thickness(out.shape, r.mesh.landmarks)
         out = draw_overlay(out, r.camera.project(r.mesh.v_hat), edges, r.mesh.landmarks, r.mesh.projected_landmarks,
-                           thickness=t)
+                           thickness=_face_thickness(out.shape, r.mesh.landmarks))
     return out
 
 
