@@ -19,7 +19,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.atomic import atomic_path, cannot_write, write_file
 from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_regular_file
-from candidefit.util.paths import opencv_path
+from candidefit.util.paths import opencv_path, shown_path
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
            "write_image", "encode_image", "as_bgr", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
@@ -44,12 +44,12 @@ def is_video_name(name: str | os.PathLike) -> bool:
     return os.path.splitext(os.fspath(name))[1].lower() in VIDEO_SUFFIXES
 
 
-def skipped_files_line(folder: str | os.PathLike, names: list[str], why: str, examples: int = 3) -> str | None:
+def skipped_files_line(folder: str | os.PathLike, names: list[str], why: str) -> str | None:
     """The one line that says which files of ``folder`` were left out: ``FOLDER: skipped N
-    file(s) (WHY): a, b, c, …``; None when ``names`` is empty."""
+    file(s) (WHY): a, b, c, …`` (three named); None when ``names`` is empty."""
     if not names:
         return None
-    shown = ", ".join(names[:examples]) + (", …" if len(names) > examples else "")
+    shown = ", ".join(names[:3]) + (", …" if len(names) > 3 else "")
     return f"{os.fspath(folder)}: skipped {len(names)} file{'s' if len(names) != 1 else ''} ({why}): {shown}"
 
 
@@ -203,7 +203,31 @@ def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) ->
     if image is None or image.size == 0:
         raise InputError("not an image file OpenCV can read (unknown format or corrupt data)", path=path)
     _check_pixels((image.shape[1], image.shape[0]), max_pixels, path)
+    _warn_if_transparent(cv2, data, path)
     return image
+
+
+#: An image of which fewer pixels than this share are at least half opaque is "transparent".
+TRANSPARENT_SHARE = 0.01
+
+
+def _warn_if_transparent(cv2, data: bytes, path) -> None:
+    """Warn when the alpha channel of the image file ``data`` hides (almost) all of it: a viewer
+    shows nothing, but its colour channels are fitted."""
+    png = data[:8] == b"\x89PNG\r\n\x1a\n"
+    if png and not (len(data) > 25 and data[25] in (4, 6)) and b"tRNS" not in data:  # colour type without alpha
+        return
+    if not (png or data[8:12] == b"WEBP" or data[:4] in (b"II*\x00", b"MM\x00*")):  # no other format has alpha
+        return
+    full = None
+    with c_stderr_silenced(), suppress(cv2.error):
+        full = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if full is None or full.ndim != 3 or full.shape[2] != 4 or full.dtype.kind != "u":
+        return
+    visible = float(np.mean(full[..., 3] >= np.iinfo(full.dtype).max / 2))
+    if visible < TRANSPARENT_SHARE:
+        warnings.warn(f"{shown_path(path)}: the image is transparent ({visible:.1%} of its pixels at least half "
+                      "opaque): a viewer shows (almost) nothing, but its colour channels are fitted", stacklevel=3)
 
 
 def _check_image(img: np.ndarray, what: str = "image") -> np.ndarray:
@@ -301,14 +325,11 @@ def draw_overlay(
     projected_landmarks: np.ndarray | None = None,
     *,
     thickness: int | None = None,
-    mesh_color: tuple[int, int, int] = MESH_COLOR,
-    landmark_color: tuple[int, int, int] = LANDMARK_COLOR,
-    projected_color: tuple[int, int, int] = PROJECTED_COLOR,
-    residual_color: tuple[int, int, int] = RESIDUAL_COLOR,
 ) -> np.ndarray:
     """A copy of ``image`` with the wireframe (``mesh_points`` (N, 2) joined by ``edges``), the
     ``landmarks`` as dots (NaN rows skipped) and their fitted positions ``projected_landmarks`` as
-    crosses, each joined to its landmark; ``thickness`` default :func:`line_thickness`.
+    crosses, each joined to its landmark (colours: :data:`MESH_COLOR`, ...); ``thickness`` default
+    :func:`line_thickness`.
     """
     cv2 = _cv2()
     out = as_bgr(image).copy()
@@ -325,7 +346,7 @@ def draw_overlay(
     if e.size and (e.min() < 0 or e.max() >= len(mesh)):
         bad = int(e.max()) if e.max() >= len(mesh) else int(e.min())
         raise InputError(f"edges refer to vertex {bad}, but there are {len(mesh)} mesh points")
-    _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], mesh_color, t)
+    _draw_segments(cv2, out, mesh[e[:, 0]], mesh[e[:, 1]], MESH_COLOR, t)
 
     lm = None if landmarks is None else _points(landmarks, "landmarks", allow_nan=True)
     pj = None if projected_landmarks is None else _points(projected_landmarks, "projected landmarks", allow_nan=True)
@@ -333,17 +354,17 @@ def draw_overlay(
         if len(lm) != len(pj):
             raise InputError(f"{len(lm)} landmarks but {len(pj)} projected landmarks")
         both = np.all(np.isfinite(lm), axis=1) & np.all(np.isfinite(pj), axis=1)
-        _draw_segments(cv2, out, lm[both], pj[both], residual_color, max(1, t // 2))
+        _draw_segments(cv2, out, lm[both], pj[both], RESIDUAL_COLOR, max(1, t // 2))
     if pj is not None:
         p = pj[np.all(np.isfinite(pj), axis=1)]
         r = 2.0 * t + 1.0  # half-size of a cross
         dx, dy = np.array([r, 0.0]), np.array([0.0, r])
         ends_a, ends_b = np.concatenate([p - dx, p - dy]), np.concatenate([p + dx, p + dy])
-        _draw_segments(cv2, out, ends_a, ends_b, projected_color, t)
+        _draw_segments(cv2, out, ends_a, ends_b, PROJECTED_COLOR, t)
     if lm is not None:
         p = lm[np.all(np.isfinite(lm), axis=1)]
         # OpenCV draws thick lines with round caps: a zero-length segment is a filled disc.
-        _draw_segments(cv2, out, p, p, landmark_color, 2 * t + 1)
+        _draw_segments(cv2, out, p, p, LANDMARK_COLOR, 2 * t + 1)
     return out
 
 
@@ -562,33 +583,27 @@ class VideoOverlayWriter:
         self.atomic = bool(atomic)
         self.frame_size: tuple[int, int] | None = None  # (width, height)
         self.frames_written = 0
-        # while open: the ExitStack that removes or moves the file, and the path being written
-        self._open: tuple[ExitStack, Path] | None = None
-        self._writer: Any = None  # cv2.VideoWriter once the first frame is written
+        self._stack: ExitStack | None = None  # while open: removes or moves the file being written
+        self._tmp = self.path  # the path being written (a temporary file beside path when atomic)
+        self._writer: Any = None  # cv2.VideoWriter or _H264Writer once the first frame is written
 
     def __enter__(self) -> VideoOverlayWriter:
-        self._open_tmp()
-        return self
-
-    def _open_tmp(self) -> Path:
-        """The path being written (a temporary file beside ``path`` when atomic), opened once."""
-        if self._open is not None:
-            return self._open[1]
         stack = ExitStack()
         try:
-            tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
+            self._tmp = stack.enter_context(atomic_path(self.path)) if self.atomic else self.path
         except OSError as exc:
             raise cannot_write(self.path, exc) from None
-        self._open = (stack, tmp)
-        return tmp
+        self._stack = stack
+        return self
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
         frame = as_bgr(frame, "a video frame")
         size = (frame.shape[1], frame.shape[0])
-        tmp = self._open_tmp()
+        if self._stack is None:
+            self.__enter__()
         if self._writer is None:
-            self._writer = _open_writer(tmp, self.fourcc, self.fps, size, self.shown_as)
+            self._writer = _open_writer(self._tmp, self.fourcc, self.fps, size, self.shown_as)
             self.frame_size = size
         elif self.frame_size is not None and size != self.frame_size:  # (set with the writer)
             raise InputError(f"frame {self.frames_written} is {size[0]}x{size[1]}, "
@@ -604,35 +619,33 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _short(self, tmp: Path) -> InputError | None:
+    def _release(self) -> InputError | None:
+        """Finish the file; the error of one that could not be written (None: finished)."""
+        writer, self._writer = self._writer, None
+        try:
+            if writer is not None:
+                with c_stderr_silenced():
+                    writer.release()
+        except OSError as exc:
+            return cannot_write(self.shown_as, exc)
+        return None
+
+    def _short(self) -> InputError | None:
         """The error of a finished file without frames, or that reads back fewer than written."""
         if self.frames_written == 0:
             return InputError("no frames were written; no video file made", path=self.shown_as)
-        n = count_video_frames(tmp)
+        n = count_video_frames(self._tmp)
         if n != self.frames_written:
             return InputError(f"the overlay video reads back {n} of the {self.frames_written} frames "
                               "written (disk full?); no video file made", path=self.shown_as)
         return None
 
-    def _release(self) -> InputError | None:
-        """Finish the file; the error of one that could not be written (None: finished)."""
-        writer, self._writer = self._writer, None
-        if writer is None:
-            return None
-        try:
-            with c_stderr_silenced():
-                writer.release()
-        except OSError as exc:
-            return cannot_write(self.shown_as, exc)
-        return None
-
     def __exit__(self, exc_type, exc, tb) -> Literal[False]:
         released = self._release()
-        opened, self._open = self._open, None
-        if opened is None:
+        stack, self._stack = self._stack, None
+        if stack is None:
             return False
-        stack, tmp = opened
-        err = None if exc_type is not None else released or self._short(tmp)
+        err = None if exc_type is not None else released or self._short()
         if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err

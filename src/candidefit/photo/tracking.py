@@ -140,21 +140,12 @@ class TrackResult:
     def n_frames(self) -> int:
         return len(self.rows)
 
-    def gltf_bytes(self, model: CandideModel | None = None) -> bytes:
-        """The track as glTF 2.0 binary: the shared shape as the base, the units as morph targets, one
-        keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`; ``model`` default
-        :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
-        """
-        model = given_model(model)
-        return track_glb_bytes(model, self.rows, self.shape)
-
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
-        """Write :meth:`gltf_bytes` to ``path`` (``.glb``) atomically; returns ``path``."""
-        return write_file(path, self.gltf_bytes(model))
-
-    def openface_rows(self) -> list[dict]:
-        """The rows of OpenFace 2.0's CSV, one per frame (:func:`candidefit.photo.openface.openface_row`)."""
-        return self.openface_table
+        """Write the track as glTF 2.0 binary to ``path`` (``.glb``) atomically: the shared shape as the
+        base, the units as morph targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`;
+        ``model`` default :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
+        """
+        return write_file(path, track_glb_bytes(given_model(model), self.rows, self.shape))
 
     @property
     def n_found(self) -> int:
@@ -236,9 +227,8 @@ def track_video(
         if hook is not None and not callable(hook):
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     identity = _check_identity(track.identity, model)  # before the output folder is made
-    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
+    # a detector that cannot place landmarks in a box can only scan: every frame is detected
+    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)
     video = Path(video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
@@ -257,10 +247,28 @@ def track_video(
                 out.fset.discard()
             raise
         loop.warn_unsettled(interrupted, video)
-        extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
-                 "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
-                 "openface_table": loop.openface, "openface_columns": loop.openface_columns}
-        return out.commit(loop, wlist, interrupted, extra)
+        if track.write_video and interrupted is None:
+            _warn_variable_rate(video, [r["time_s"] for r in loop.rows], fps)
+        return out.commit(loop, wlist, interrupted)
+
+
+#: Frame intervals that spread by more than this fraction of their median (+ 1 ms of timestamp
+#: rounding) are a variable frame rate.
+VFR_SPREAD = 0.1
+
+
+def _warn_variable_rate(video: Path, times: list[float], fps: float) -> None:
+    """A warning when the frames' intervals (``times``, seconds) vary by more than :data:`VFR_SPREAD`:
+    the overlay video is written at the constant rate ``fps``, out of step with the video."""
+    t = np.array(times, dtype=float)
+    t = t[np.isfinite(t)]
+    dt = np.diff(t)
+    if len(dt) < 2 or dt.max() - dt.min() <= VFR_SPREAD * float(np.median(dt)) + 1e-3:
+        return
+    mean = f"{len(dt) / (t[-1] - t[0]):.3g} fps" if t[-1] > t[0] else "unknown"
+    warnings.warn(f"{video}: the frame intervals vary from {1e3 * dt.min():.1f} to {1e3 * dt.max():.1f} ms (a "
+                  f"variable frame rate): the overlay video is written at a constant {fps:.3g} fps (the mean rate: "
+                  f"{mean}), so it does not keep the frames' times; the table's time_s does", stacklevel=2)
 
 
 def _check_identity(identity, model: CandideModel):
@@ -280,10 +288,10 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     """The frame loop of :func:`track_video`: fit each frame (``loop``), write its overlay
     (``out``), report it. Returns the signal number when interrupted (KeyboardInterrupt), else
     None; on another exception the output set is discarded and the exception raised."""
+    progress = progress or (lambda done, total: None)
     try:
         out.open()
-        if progress is not None:
-            progress(0, expected)
+        progress(0, expected)
         for index, t_s, frame in frames:
             if max_frames is not None and index >= max_frames:
                 break
@@ -292,17 +300,14 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
             if on_frame is not None:
                 on_frame(index, face)
             loop.settle()
-            if progress is not None:
-                progress(len(loop.rows), expected)
+            progress(len(loop.rows), expected)
         if loop.rows and not any(r["face_found"] for r in loop.rows):  # no result: the earlier set stays
             raise InputError(f"no face found in any of {len(loop.rows)} frames; nothing written", out.video)
-    except KeyboardInterrupt as exc:  # SIGINT (SIGTERM too, inside io_utils.signals_raise)
+    except BaseException as exc:  # an error: raised (track_video discards the set)
         out.abort(exc)
-        return int(signal_of(exc))
-    except BaseException as exc:
-        out.abort(exc)
-        out.fset.discard()
-        raise
+        if not isinstance(exc, KeyboardInterrupt):
+            raise
+        return int(signal_of(exc))  # SIGINT (SIGTERM too, inside signals_raise)
     finally:
         frames.close()
     return None
@@ -357,7 +362,7 @@ class _FrameLoop:
             self.guard.reset()
             if self.smoother is not None:
                 self.smoother.reset()
-        self.rows.append(frame_row(self.model, index, t_s, face, None, animation,
+        self.rows.append(frame_row(self.model, index, t_s, face, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
         return face, animation
@@ -480,9 +485,10 @@ class _TrackWriter:
     files ``track`` asks for (:meth:`commit`)."""
 
     def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
-        from candidefit.photo.imaging import VideoOverlayWriter
+        from candidefit.photo.imaging import VideoOverlayWriter, mesh_edges
 
         self.video, self.stem, self.model, self.track = video, stem, model, track
+        self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
                             previous=[f"{stem}_track.partial.json"])
@@ -500,42 +506,51 @@ class _TrackWriter:
             self.writer.__enter__()
 
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
-        """Append a frame with the face's wireframe to the overlay video."""
-        if self.writer is not None:
-            self.writer.write(_frame_overlay(frame, face, self.model, animation))
+        """Append a frame with the face's wireframe (of the smoothed actions, if given) to the overlay video."""
+        if self.writer is None:
+            return
+        if face is not None:
+            from candidefit.photo.imaging import draw_overlay
+
+            r = face.result
+            v = r.mesh.v_hat if animation is None else self.model.deform(r.parameters.s, animation)
+            frame = draw_overlay(frame, r.camera.project(v), self.edges, r.mesh.landmarks, r.mesh.projected_landmarks)
+        self.writer.write(frame)
 
     def abort(self, exc: BaseException) -> None:
         """Close the overlay video after ``exc`` (it is not kept)."""
         if self.writer is not None:
             self.writer.__exit__(type(exc), exc, exc.__traceback__)
 
-    def commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None, extra: dict) -> TrackResult:
+    def commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Commit the set of ``loop``'s frames (:meth:`_commit`); interrupted while finishing the
         complete set: the frames are kept as the partial set."""
         try:
-            return self._commit(self.writer, loop, wlist, interrupted, extra)
+            return self._commit(self.writer, loop, wlist, interrupted)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or self.fset.committed:
                 raise
             self.fset.discard()
-            return self._commit(None, loop, wlist, int(signal_of(exc)), extra)
+            return self._commit(None, loop, wlist, int(signal_of(exc)))
         finally:
             self.fset.discard()
 
-    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None, extra: dict) -> TrackResult:
+    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Finish and commit the set: complete (``NAME_track.json``, the table, the verified video), or
         for an interrupted run the separate set ``NAME_track.partial.json`` (table, no video).
         """
-        fset, stem, rows, shape, rejected = self.fset, self.stem, loop.rows, loop.fixed_shape, loop.rejected
-        out_dir = fset.folder
-        partial = interrupted is not None
+        fset, stem, out_dir = self.fset, self.stem, self.fset.folder
         files: dict[str, Any] = {"name": stem, "json": None, "table": [], "video": None}
-        warned = _track_warnings(wlist, rejected, rows, loop.changed, loop.given is not None)
-        if partial:
+        warned = _track_warnings(wlist, loop.rejected, loop.rows, loop.changed, loop.given is not None)
+        result = TrackResult(loop.rows, self.columns, loop.fixed_shape, files, warned, loop.rejected,
+                             complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
+                             timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
+                             model_fingerprint=self.model.fingerprint, options=loop.options,
+                             openface_table=loop.openface, openface_columns=loop.openface_columns)
+        if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
-            if not rows:
-                return TrackResult(rows, self.columns, shape, files, warned, rejected, complete=False,
-                                   interrupted=interrupted, **extra)
+            if not loop.rows:
+                return result
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
             base = f"{stem}_track.partial"
         else:
@@ -546,8 +561,6 @@ class _TrackWriter:
         with target:
             self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            result = TrackResult(rows, self.columns, shape, files, warned, rejected, complete=not partial,
-                                 interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
             doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
@@ -578,14 +591,3 @@ class _TrackWriter:
                 warnings_out.append(f"no glTF written: {exc.message}")
                 return
             files["gltf"] = write_set_file(target, f"{base}.glb", data)
-
-def _frame_overlay(frame, face: FaceFit | None, model: CandideModel, animation) -> np.ndarray:
-    """A video frame with the face's wireframe (with the smoothed actions, if given)."""
-    from candidefit.photo.imaging import draw_overlay, mesh_edges
-
-    if face is None:
-        return frame
-    r = face.result
-    v = r.mesh.v_hat if animation is None else model.deform(r.parameters.s, animation)
-    pts = r.camera.project(v)
-    return draw_overlay(frame, pts, mesh_edges(model.triangles), r.mesh.landmarks, r.mesh.projected_landmarks)

@@ -13,14 +13,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.fit.checks import rms_radius
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
 from candidefit.fit.result import FitParameters, FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, _landmarks_box, fit_image
+from candidefit.photo.detect import landmarks_box
+from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, fit_image
 
 __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
            "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK", "WARM_ITERATIONS",
@@ -110,9 +111,15 @@ def _relative_error(face: FaceFit) -> float | None:
     return rmse / rho if rho > 0 and math.isfinite(rmse) else None
 
 
-def _above_usual(value: float, history: deque, factor: float, slack: float) -> bool:
-    """``value`` above ``factor`` × the median of ``history`` + ``slack`` (never with no history)."""
-    return bool(history) and value > factor * float(np.median(history)) + slack
+#: A frame's relative error is unusual above ``ERROR_FACTOR`` × the median of the last
+#: :data:`HISTORY` accepted frames' + ``ERROR_SLACK``; a warm fit's camera scale must lie within
+#: ``SCALE_FACTOR`` of theirs (docs/tracking.md).
+ERROR_FACTOR, ERROR_SLACK, SCALE_FACTOR, HISTORY = 2.0, 0.01, 1.5, 10
+
+
+def _unusual(value: float, history: deque) -> bool:
+    """``value`` above ``ERROR_FACTOR`` × the median of ``history`` + ``ERROR_SLACK`` (never with no history)."""
+    return bool(history) and value > ERROR_FACTOR * float(np.median(history)) + ERROR_SLACK
 
 
 def camera_scale(result: FitResult) -> float | None:
@@ -127,19 +134,16 @@ def camera_scale(result: FitResult) -> float | None:
 
 class WarmStartGuard:
     """Accepts a warm-started fit only if it is finite and in front of the camera, its error
-    ``rmse / ρ`` at most ``error_factor`` × the median of the last ``history`` accepted frames
-    (+ ``error_slack``), its camera scale within ``scale_factor`` of theirs, and its mesh inside
-    the face box widened by ``box_margin`` (docs/tracking.md); :meth:`reset` after a frame without
-    a face. ``anchor`` is the last cold fit: the warm start starts from its actions, not from the
-    previous frame's (chained warm starts drift on a still face: docs/research/uncertainty.md).
+    ``rmse / ρ`` not unusual (:data:`ERROR_FACTOR`), its camera scale within :data:`SCALE_FACTOR`
+    of the accepted frames', and its mesh inside the face box widened by its size on every side
+    (docs/tracking.md); :meth:`reset` after a frame without a face. ``anchor`` is the last cold fit:
+    the warm start starts from its actions, not from the previous frame's (chained warm starts drift
+    on a still face: docs/research/uncertainty.md).
     """
 
-    def __init__(self, error_factor: float = 2.0, error_slack: float = 0.01, scale_factor: float = 1.5,
-                 box_margin: float = 1.0, history: int = 10):
-        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
-        self.scale_factor, self.box_margin, self.history = float(scale_factor), float(box_margin), int(history)
-        self._errors: deque[float] = deque(maxlen=self.history)
-        self._scales: deque[float] = deque(maxlen=self.history)
+    def __init__(self) -> None:
+        self._errors: deque[float] = deque(maxlen=HISTORY)
+        self._scales: deque[float] = deque(maxlen=HISTORY)
         self.anchor: FitResult | None = None
 
     def reset(self) -> None:
@@ -166,21 +170,25 @@ class WarmStartGuard:
         if not (np.all(np.isfinite(verts)) and math.isfinite(r.diagnostics.reprojection_rmse_px)) or scale is None:
             return "not finite"
         rho = rms_radius(r.mesh.landmarks)
-        if _above_usual(r.diagnostics.reprojection_rmse_px / max(rho, 1e-12), self._errors, self.error_factor,
-                        self.error_slack):
+        if _unusual(r.diagnostics.reprojection_rmse_px / max(rho, 1e-12), self._errors):
             return "fit error"
         if self._scales:
             ratio = scale / float(np.median(self._scales))
-            if not (1.0 / self.scale_factor <= ratio <= self.scale_factor):
+            if not (1.0 / SCALE_FACTOR <= ratio <= SCALE_FACTOR):
                 return "camera scale"
         lo, hi = np.array(face.box[:2]), np.array(face.box[2:])
-        margin = self.box_margin * (hi - lo)
+        margin = hi - lo  # the box widened by its size on every side
         if np.any(verts < lo - margin) or np.any(verts > hi + margin):
             return "mesh outside the face box"
         return None
 
 
-def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | None:
+#: The redetection policy's box content: ``PATCH`` pixels square, correlating at least ``MIN_SIMILARITY``
+#: with the previous frame's; the box is held still while it would move by at most ``HOLD`` widths.
+PATCH, MIN_SIMILARITY, HOLD = 24, 0.5, 0.02
+
+
+def _patch(image: np.ndarray, box: Sequence[float], size: int = PATCH) -> np.ndarray | None:
     """The grey content of ``box`` resized to ``size``×``size``, zero mean and unit norm (None
     if the box is empty or flat)."""
     import cv2
@@ -201,28 +209,23 @@ def _patch(image: np.ndarray, box: Sequence[float], size: int) -> np.ndarray | N
 class RedetectionPolicy:
     """When :func:`~candidefit.photo.tracking.track_video` runs the face detector: no face in the
     previous frame, ``every`` frames since the last detection, the box leaving the frame, its grey
-    content (``patch`` pixels square) correlating below ``min_similarity`` with the previous
-    frame's, or a tracked fit that is suspect (:meth:`lost`). Otherwise the landmarks are placed in
-    the previous landmarks' box, held still while it would move by at most ``hold`` widths
-    (docs/tracking.md).
+    content correlating below :data:`MIN_SIMILARITY` with the previous frame's, or a tracked fit
+    that is suspect (:meth:`lost`). Otherwise the landmarks are placed in the previous landmarks'
+    box, held still while it would move by at most :data:`HOLD` widths (docs/tracking.md).
     """
 
-    def __init__(self, every: int = DETECT_EVERY_DEFAULT, min_similarity: float = 0.5, error_factor: float = 2.0,
-                 error_slack: float = 0.01, history: int = 10, patch: int = 24, hold: float = 0.02):
-        if isinstance(every, bool) or not float(every).is_integer() or int(every) < 1:
-            raise InputError(f"detect_every must be an integer of at least 1, got {every!r}", param="detect_every")
-        self.every, self.min_similarity = int(every), float(min_similarity)
-        self.error_factor, self.error_slack = float(error_factor), float(error_slack)
-        self.history, self.patch, self.hold = int(history), int(patch), float(hold)
+    def __init__(self, every: int = DETECT_EVERY_DEFAULT):
+        self.every = whole_number(every, "detect_every")
         self.reset()
 
     def reset(self) -> None:
         """Forget the face (the next frame is detected)."""
         self._last_detection: int | None = None
-        self._box: tuple[float, float, float, float] | None = None
+        #: the face's box in the last frame with a face (None after a frame without a face)
+        self.box: tuple[float, float, float, float] | None = None
         self._relation: np.ndarray | None = None
         self._reference: np.ndarray | None = None
-        self._errors: deque[float] = deque(maxlen=self.history)
+        self._errors: deque[float] = deque(maxlen=HISTORY)
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
                                                                     str | None]:
@@ -230,16 +233,16 @@ class RedetectionPolicy:
         to be lost (``'box leaving the frame'``, ``'box content changed'``; None when tracked or the
         detection is due).
         """
-        if self._box is None or self._last_detection is None or index - self._last_detection >= self.every:
+        if self.box is None or self._last_detection is None or index - self._last_detection >= self.every:
             return None, None
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = self._box
+        x0, y0, x1, y1 = self.box
         if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
             return None, "box leaving the frame"
-        now = _patch(image, self._box, self.patch)
-        if now is None or self._reference is None or float(now @ self._reference) < self.min_similarity:
+        now = _patch(image, self.box)
+        if now is None or self._reference is None or float(now @ self._reference) < MIN_SIMILARITY:
             return None, "box content changed"
-        return self._box, None
+        return self.box, None
 
     def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
         """Why a tracked frame's fit is not trusted (``'no face'``, ``'warm start rejected'``, ``'fit
@@ -252,7 +255,7 @@ class RedetectionPolicy:
         err = _relative_error(face)
         if err is None:
             return "not finite"
-        if _above_usual(err, self._errors, self.error_factor, self.error_slack):
+        if _unusual(err, self._errors):
             return "fit error"
         return None
 
@@ -264,37 +267,32 @@ class RedetectionPolicy:
             self.reset()
             return
         if detected or self._relation is None:
-            lb = np.asarray(_landmarks_box(face.landmarks), dtype=float)
+            lb = landmarks_box(face.landmarks)
             size = np.maximum(lb[2:] - lb[:2], 1e-9)
             self._last_detection = index
             self._relation = (np.asarray(face.box, dtype=float) - np.tile(lb[:2], 2)) / np.tile(size, 2)
-            self._box = _float_box(face.box)
+            self.box = _float_box(face.box)
         else:
             box = np.asarray(self.face_box(face.landmarks))
-            if self._box is None or np.abs(box - self._box).max() > self.hold * (self._box[2] - self._box[0]):
-                self._box = _float_box(box)
-        self._reference = _patch(image, self._box, self.patch)
+            if self.box is None or np.abs(box - self.box).max() > HOLD * (self.box[2] - self.box[0]):
+                self.box = _float_box(box)
+        self._reference = _patch(image, self.box)
         err = _relative_error(face)
         if err is not None:
             self._errors.append(err)
-
-    @property
-    def box(self) -> tuple[float, float, float, float] | None:
-        """The face's box in the last frame with a face (None after a frame without a face)."""
-        return self._box
 
     @property
     def face_size(self) -> float | None:
         """Width (px) of the face's box in the last frame with a face (the size its re-detection
         scans for, :meth:`candidefit.photo.detect.DlibDetector.detect_sized`); None after a frame
         without a face."""
-        return None if self._box is None else float(self._box[2] - self._box[0])
+        return None if self.box is None else float(self.box[2] - self.box[0])
 
     def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
         """The box ``(x0, y0, x1, y1)`` of a tracked face: its landmarks' box mapped as the last
         detection's box sat around its landmarks.
         """
-        lb = np.asarray(_landmarks_box(landmarks), dtype=float)
+        lb = landmarks_box(landmarks)
         if self._relation is None:
             return _float_box(lb)
         size = np.maximum(lb[2:] - lb[:2], 1e-9)
@@ -302,11 +300,10 @@ class RedetectionPolicy:
 
 
 def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
-                fixed_shape: np.ndarray | None, fitters: Fitters | None = None) -> ImageFit:
+                fixed_shape: np.ndarray | None, fitters: Fitters) -> ImageFit:
     """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
     face = fit.faces[0]
     t = time.perf_counter()
-    fitters = fitters if fitters is not None and fitters.model is model else Fitters(model)
     res = fitters.fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), options=options,
                                 image_size=fit.image_size, fixed_shape=fixed_shape)
     t_fit = time.perf_counter() - t
@@ -330,24 +327,22 @@ def _fit_in_box(frame, detector, box: Sequence[float], model: CandideModel, opti
 
 
 def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions, previous: FitResult | None,
-                      guard: WarmStartGuard | None, start: FrameStart | None = None, *,
-                      leak: float = WARM_START_LEAK, min_score: float | None = None,
+                      guard: WarmStartGuard, start: FrameStart | None = None, *, min_score: float | None = None,
                       box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame: ``(fit, warm, rejected)``, warm-started from ``previous`` (None:
     cold; the guard's ``anchor``, the last cold fit, when it has one) unless ``guard`` rejects it
     (then fitted cold, ``rejected`` its reason; a cold fit becomes the anchor).
 
     ``start``: the fixed shape, the expected face size and the Fitters (its ``initial`` is
-    :func:`warm_start_point` of ``previous`` with ``leak``); ``box``: track instead of detecting,
+    :func:`warm_start_point` of ``previous``); ``box``: track instead of detecting,
     the landmarks placed in this box by ``detector.landmarks_in`` (``confidence`` None, ``source``
     ``'tracker'``).
     """
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)
-    if previous is not None and guard is not None and guard.anchor is not None:
+    if previous is not None and guard.anchor is not None:
         previous = guard.anchor
-    start = replace(start, initial=warm_start_point(previous, leak) if previous is not None else None,
-                    fitters=fitters)
+    start = replace(start, initial=warm_start_point(previous) if previous is not None else None, fitters=fitters)
     opts = warm_options(options) if start.initial is not None else options
     if box is None:
         fit = fit_image(frame, detector, model=model, options=opts, search=FaceSearch(min_score=min_score),
@@ -355,14 +350,13 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     else:
         fit = _fit_in_box(frame, detector, box, model, opts, start)
     if not fit.faces or start.initial is None:
-        if fit.faces and guard is not None:
+        if fit.faces:
             guard.anchor = fit.faces[0].result
         return fit, False, None
     fit = _ran_its_iterations(fit)
-    reason = guard.rejection(fit.faces[0]) if guard is not None else None
+    reason = guard.rejection(fit.faces[0])
     if reason is None:
         return fit, True, None
     cold = _refit_cold(fit, model, options, start.fixed_shape, fitters)
-    if guard is not None:
-        guard.anchor = cold.faces[0].result
+    guard.anchor = cold.faces[0].result
     return cold, False, reason

@@ -5,7 +5,8 @@ Unreadable rows are shown as far as they can be read and counted in one note."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from candidefit.photo.rows import se_columns
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
-__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background", "READERS",
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background",
            "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
 #: Largest result JSON or track manifest read (bytes).
@@ -246,7 +247,12 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
         background = video
         notes.extend(note)
     numbers = [r["frame"] for r in rows]
-    loaded = _load_background(background, notes, strict, lambda p: _track_images(p, numbers))
+
+    def read(p: str | Path) -> FrameImages | Background:  # the video frames of the rows, or a photo
+        wanted = [int(n) for n in numbers if n is not None]
+        return read_frame_images(p, wanted) if is_video_name(p) else read_background(p)
+
+    loaded = _load_background(background, notes, strict, read)
     images = loaded if isinstance(loaded, FrameImages) else None
     bg = images.first if images is not None else loaded
     notes.extend(() if images is None else images.notes)
@@ -259,13 +265,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if all(f.projection is None for f in frames):
         notes.append(f"none of the {len(frames)} rows has a face with a head pose: no mesh over the video")
     return Scene(shown_path(path.name), "track", frames, image_size, bg, tuple(notes), images)
-
-
-def _track_images(path: str | Path, numbers: Sequence[float | None]) -> FrameImages | Background:
-    """The video frames of the rows (numbered ``numbers``) of a video, or the photo ``path``."""
-    if Path(path).suffix.lower() in VIDEO_SUFFIXES:
-        return read_frame_images(path, [int(n) for n in numbers if n is not None])
-    return read_background(path)
 
 
 def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str]]:
@@ -298,11 +297,8 @@ def read_background(path: str | Path) -> Background:
     path = Path(path)
     video = is_video_name(path)
     if video:
-        frames = iter_video_frames(path)
-        try:
-            _, _, image = next(frames)
-        finally:
-            frames.close()
+        with closing(iter_video_frames(path)) as frames:
+            image = next(frames)[2]
     else:
         image = read_image(path)
     return encode_jpeg(image, MAX_BACKGROUND_SIDE, _JPEG_QUALITY, path, video)
@@ -333,24 +329,17 @@ def _with_background(scene: Scene, background: str | Path | None, notes: list[st
     return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
-#: The reader of each input suffix: ``reader(path, model, face=..., background=...)``.
-READERS: dict[str, Callable[..., Scene]] = {
-    ".json": lambda path, model, face=0, background=None, image=0: read_result(path, model, face, background,
-                                                                               image),
-    ".csv": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
-    ".parquet": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
-}
-
-
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
                background: str | Path | None = None, image: int = 0) -> Scene:
-    """The scene of a result JSON or a track table, by suffix (:data:`READERS`); ``face``, ``image``
-    and ``background`` as for :func:`read_result` (a ``background`` given that cannot be read is an
-    error, a missing default a note)."""
+    """The scene of a result ``.json`` (:func:`read_result`) or a track ``.csv``/``.parquet``
+    (:func:`read_track`); ``face``, ``image`` and ``background`` as for :func:`read_result` (a
+    ``background`` given that cannot be read is an error, a missing default a note)."""
     path = Path(path)
-    reader = READERS.get(path.suffix.lower())
-    if reader is None or path.is_dir():
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".csv", ".parquet") or path.is_dir():
         what = "a folder" if path.is_dir() else f"a {path.suffix or 'suffix-less'} file"
         raise InputError(f"cannot view {what}: give a result .json (candidefit fit -o) or a track .csv or "
                          ".parquet (candidefit track)", path)
-    return reader(path, model, face=face, background=background, image=image)
+    if suffix == ".json":
+        return read_result(path, model, face, background, image)
+    return read_track(path, model, background)
