@@ -530,8 +530,12 @@ def test_fingerprint_and_manifest(tmp_path):
     (tmp_path / a.key).parent.mkdir()
     (tmp_path / a.key).write_bytes(b"")
     (tmp_path / "mine.txt").write_text("kept")
+    (tmp_path / "_overlays" / "a-1").mkdir(parents=True)
+    (tmp_path / "_overlays" / "a-1" / "a_overlay.png").write_bytes(b"png")
     assert done_keys(tmp_path) == {a.key}
-    remove_dataset(tmp_path)
+    remove_dataset(tmp_path, None)  # no manifest: nothing is removed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["_manifest.json", "_overlays", "input=a-1", "mine.txt"]
+    remove_dataset(tmp_path, m2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
     (tmp_path / MANIFEST).write_text('{"format": "something else"}')
     with pytest.raises(InputError, match="not a candidefit batch manifest"):

@@ -286,6 +286,34 @@ def test_links_inside_the_dataset_are_refused(in_process, pts, tmp_path, capsys,
             candidefit.batch.read(out)
 
 
+@pytest.mark.parametrize("entry", ["input=survey2024/responses.csv", "_overlays/mine/notes.txt"])
+@pytest.mark.parametrize("manifest", [False, True])
+def test_restart_removes_only_the_manifests_entries(in_process, pts, tmp_path, capsys, entry, manifest):
+    """An ``input=*`` folder or ``_overlays/*`` entry that no unit of the manifest names (or in a
+    folder without one, a Hive dataset of the user's): one line naming it, exit 2, nothing removed,
+    also by --restart; once it is gone, --restart refits and keeps the folder's other files."""
+    out = tmp_path / "out"
+    if manifest:
+        _made(capsys, pts, out)
+    foreign = out / entry
+    foreign.parent.mkdir(parents=True)
+    foreign.write_text("my data\n")
+    (out / "mine.txt").write_text("kept\n")
+    before = _tree(tmp_path)
+    for extra in ((), ("--restart",), ("--retry-failed",)):
+        rc, err = _main(capsys, str(pts), "-o", str(out), *PTS_ARGS, *extra)
+        line = _one_error_line(err)
+        assert rc == 2 and f"{foreign.parent}: is not this batch's" in line, err
+        assert ("no unit of its _manifest.json names it" if manifest else "the folder has no _manifest.json") in line
+        assert _tree(tmp_path) == before
+    foreign.unlink()
+    foreign.parent.rmdir()
+    rc, err = _main(capsys, str(pts), "-o", str(out), *PTS_ARGS, "--restart")
+    assert rc == 0 and len(in_process) == 1 + manifest, err
+    assert [p.name[:15] for p in out.glob("input=*")] == ["input=face.pts-"]
+    assert (out / "mine.txt").read_text() == "kept\n" and not list(out.glob("_overlays/*"))
+
+
 # ------------------------------------------------------------------ 3. two runs on one folder
 
 

@@ -10,7 +10,7 @@ import re
 import shutil
 import stat
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
 __all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "write_partition",
-           "remove_dataset", "read", "remove_stale", "check_folder", "locked", "LOCK"]
+           "remove_dataset", "read", "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.
@@ -194,12 +194,40 @@ def remove_stale(out: Path) -> None:
         remove_stale_temp_files(d)
 
 
-def remove_dataset(out: Path) -> None:
-    """Remove a batch's partitions, overlays and manifest from ``out`` (nothing else)."""
-    for d in Path(out).glob("input=*"):
-        shutil.rmtree(d)
-    shutil.rmtree(Path(out) / OVERLAYS, ignore_errors=True)
-    (Path(out) / MANIFEST).unlink(missing_ok=True)
+def _inputs(manifest: dict | None) -> set[str]:
+    """The partition folders' names (``SLUG`` of ``input=SLUG``) of the units ``manifest`` lists."""
+    return {e["key"].split("/")[0].removeprefix("input=") for e in (manifest or {}).get("units", [])}
+
+
+def check_owned(out: Path, manifest: dict | None) -> None:
+    """Refuse (InputError naming it) an ``input=*`` folder or an ``_overlays/*`` entry of ``out``
+    that no unit of ``manifest`` (None: the folder has none) names: a batch did not make it."""
+    out = Path(out)
+    mine = _inputs(manifest)
+    why = f"no unit of its {MANIFEST} names it" if manifest is not None else f"the folder has no {MANIFEST}"
+    found = [d for d in out.glob("input=*") if d.name.removeprefix("input=") not in mine]
+    if (out / OVERLAYS).is_dir():
+        found += [d for d in (out / OVERLAYS).iterdir() if d.name not in mine]
+    if found:
+        raise InputError(f"is not this batch's ({why}); a batch touches only its own entries: nothing was read, "
+                         "written or removed (move it, or use another output folder)", min(found))
+
+
+def remove_dataset(out: Path, manifest: dict | None) -> None:
+    """Remove from ``out`` the partitions and overlays of the units ``manifest`` lists, then the
+    manifest (nothing else: None removes nothing)."""
+    if manifest is None:
+        return
+    out = Path(out)
+    for e in manifest.get("units", []):
+        (out / e["key"]).unlink(missing_ok=True)
+    for name in _inputs(manifest):
+        with suppress(OSError):  # a folder still holding a file (a killed run's temporary one) stays
+            (out / f"input={name}").rmdir()
+        shutil.rmtree(out / OVERLAYS / name, ignore_errors=True)
+    with suppress(OSError):
+        (out / OVERLAYS).rmdir()
+    (out / MANIFEST).unlink(missing_ok=True)
 
 
 def read(out) -> Any:
@@ -215,6 +243,7 @@ def read(out) -> Any:
     manifest = load_manifest(out)
     if manifest is None:
         raise InputError(f"no batch dataset here (no {MANIFEST})", out, param="out")
+    check_owned(out, manifest)
     order = {e["key"]: k for k, e in enumerate(manifest["units"])}
     files = [str(p) for p in _partitions(out) if p.relative_to(out).as_posix() in order]
     if not files:

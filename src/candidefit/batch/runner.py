@@ -397,9 +397,10 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
+    dataset.check_owned(out, previous)
     fingerprint, settings = job.config.fingerprint(), job.config.fingerprint_fields()
     if not resume:
-        dataset.remove_dataset(out)
+        dataset.remove_dataset(out, previous)
         previous = None
     _check_fingerprint(out, previous, fingerprint, settings)
     records = record_inputs(units, previous.get("inputs") if previous is not None else None, folders)
