@@ -376,7 +376,8 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     assert units[9].image == str(shared_dir / "images" / "einstein.jpg")
     assert units[10].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
     assert "not a photo, video, landmark file" in units[11].message
-    assert warned == [f"{shared_dir / 'images'}: skipped 3 files (not a photo or video by its extension): "
+    assert warned == [f"{shared_dir / 'images'}: skipped 3 files (not a photo or video by its extension, or "
+                      "candidefit's NAME_overlay.png): "
                       "README.md, einstein.pts, image_0010.pts"]
     assert units[10].planned_errors == (units[10].message,) and units[5].planned_errors == ()
     assert units[4].planned_errors[0].startswith(f"{muct_slice}:47: ")

@@ -55,7 +55,21 @@ def test_batch_plans_a_ppm_photo_and_names_the_skipped_files_once(tmp_path):
     assert warned == []
     units = plan_units([folder], BatchConfig(), warned.append)
     assert [type(u) for u in units] == [PhotoChunk] and units[0].files == (str(folder / "face.ppm"),)
-    assert warned == [f"{folder}: skipped 2 files (not a photo or video by its extension): face.pts, notes.txt"]
+    assert warned == [f"{folder}: skipped 2 files (not a photo or video by its extension, or candidefit's "
+                      "NAME_overlay.png): face.pts, notes.txt"]
+
+
+def test_batch_skips_candidefits_own_overlays_in_a_folder(tmp_path):
+    """A folder where ``fit`` wrote its outputs: ``face_overlay.png`` is not fitted as a photo (no
+    duplicate row), it is named in the one skipped line, as ``evaluate real`` skips it."""
+    folder = _ppm_folder(tmp_path)
+    cv2.imwrite(str(folder / "face_overlay.png"), _image())
+    warned: list[str] = []
+    units = plan_units([folder], BatchConfig(), warned.append)
+    assert [u.files for u in units] == [(str(folder / "face.ppm"),)]
+    assert warned == [f"{folder}: skipped 3 files (not a photo or video by its extension, or candidefit's "
+                      "NAME_overlay.png): face.pts, face_overlay.png, notes.txt"]
+    assert folder_photos(folder, warned.append) == [folder / "face.ppm"]
 
 
 def test_skipped_line_counts_and_shows_three_examples():

@@ -47,7 +47,9 @@ def input_slug(source: str) -> str:
 
 def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[str]]:
     """The photos, the videos and the other files under ``folder`` (recursive, sorted, hidden ones
-    and the output folder ``out`` left out)."""
+    and the output folder ``out`` left out; candidefit's own ``NAME_overlay.png`` among the others)."""
+    from candidefit.photo.outputs import is_output_image
+
     photos: list[str] = []
     videos: list[str] = []
     others: list[str] = []
@@ -58,7 +60,8 @@ def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[st
             if name.startswith("."):
                 continue
             path = os.path.join(root, name)
-            (photos if is_image_name(name) else videos if is_video_name(name) else others).append(path)
+            photo = is_image_name(name) and not is_output_image(name)
+            (photos if photo else videos if is_video_name(name) else others).append(path)
     return photos, videos, [os.path.relpath(p, folder) for p in others]
 
 
@@ -183,7 +186,8 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
         photos, videos, others = _folder_files(path, config.out)
         if not photos and not videos:
             raise InputError("no photo or video in the folder (or below it)", source)
-        note = skipped_files_line(source, others, "not a photo or video by its extension")
+        note = skipped_files_line(source, others, "not a photo or video by its extension, or candidefit's "
+                                  "NAME_overlay.png")
         if note is not None:
             warn(note)
         n = min(PHOTOS_PER_CHUNK, max(1, len(photos) // 16))  # a small folder: a photo per unit, spread

@@ -331,13 +331,13 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
 def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
     """The photos of ``folder`` (not recursive), sorted by name: the files of an image ending
     (:data:`candidefit.photo.imaging.IMAGE_SUFFIXES`) but candidefit's own outputs (``NAME_overlay.png``,
-    :data:`candidefit.photo.outputs.OUTPUT_IMAGE_SUFFIXES`). The other files, but each photo's
+    :func:`candidefit.photo.outputs.is_output_image`). The other files, but each photo's
     ``.pts``, those outputs, hidden files and a data folder's ``README*``, are named in one line to ``warn``."""
     from candidefit.photo.imaging import is_image_name, skipped_files_line
-    from candidefit.photo.outputs import OUTPUT_IMAGE_SUFFIXES
+    from candidefit.photo.outputs import is_output_image
 
     files = sorted(p for p in folder.iterdir()
-                   if p.is_file() and not p.name.startswith(".") and not p.name.endswith(OUTPUT_IMAGE_SUFFIXES))
+                   if p.is_file() and not p.name.startswith(".") and not is_output_image(p.name))
     photos = [p for p in files if is_image_name(p.name)]
     used = set(photos) | {p.with_suffix(".pts") for p in photos}
     others = [p.name for p in files if p not in used and not p.name.upper().startswith("README")]

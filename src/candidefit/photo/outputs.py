@@ -21,7 +21,7 @@ from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_f
 from candidefit.util.signals import signals_deferred
 
 __all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
-           "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
+           "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES", "is_output_image"]
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -135,6 +135,16 @@ _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.ope
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
 #: also holds outputs skips them as inputs (``evaluate real --images DIR``).
 OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
+
+
+def is_output_image(name: str | os.PathLike) -> bool:
+    """Whether the file name is one of candidefit's own images (:data:`OUTPUT_IMAGE_SUFFIXES`), which
+    a folder scan skips as a photo.
+
+    >>> is_output_image("ovl/obama_overlay.png"), is_output_image("obama.png")
+    (True, False)
+    """
+    return os.fspath(name).endswith(OUTPUT_IMAGE_SUFFIXES)
 
 
 def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
