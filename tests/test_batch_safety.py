@@ -399,6 +399,21 @@ def table(shared_dir, tmp_path) -> tuple[Path, list[str]]:
     return path, lines
 
 
+@pytest.mark.parametrize("extra", [(), ("--group", "subject")])
+def test_a_table_of_other_face_names_says_why_it_has_no_face(in_process, table, tmp_path, capsys, extra):
+    """A MUCT-style table whose faces are named otherwise (face000, ...): the one error line gives the
+    first skipped row's reason (the MUCT naming), also with --group subject; nothing is made."""
+    path, lines = table
+    rows = [",".join([f"face{k:03d}", *line.split(",")[1:]]) for k, line in enumerate(lines[1:11])]
+    path.write_text("\n".join([lines[0], *rows]) + "\n", encoding="utf-8")
+    out = tmp_path / "out"
+    rc, err = _main(capsys, str(path), "-o", str(out), "--no-progress", *extra)
+    assert rc == 2 and _one_error_line(err) == (
+        f"candidefit: error: {path}: no usable face in the MUCT landmark file: 10 rows skipped, the first (line 2, "
+        "face000): the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"), err
+    assert not out.exists() and in_process == []
+
+
 def test_resume_after_the_input_changed_is_refused(in_process, table, tmp_path, capsys):
     """The table with a row removed and another added, or the same size with one value changed:
     one line naming the table and what changed, exit 2, the dataset untouched; touched only

@@ -54,7 +54,8 @@ def test_batch_group_subject_without_a_muct_table_is_refused(shared_dir, tmp_pat
 
     out = tmp_path / "out"
     assert _run(capsys, ["batch", shared_dir / "images", "-o", out, "--group", "subject"]) == (
-        2, "", "candidefit: error: --group 'subject' groups a MUCT table's faces, and the inputs hold no MUCT table\n")
+        2, "", "candidefit: error: --group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a "
+        "usable face\n")
     with pytest.raises(InputError) as info:
         run(shared_dir / "images", out, BatchConfig(group="subject"))
     assert info.value.param == "group" and not out.exists()

@@ -430,13 +430,13 @@ def _planned(inputs, config, warn) -> list:
     passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
-    if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
-        raise InputError("group 'subject' groups a MUCT table's faces, and the inputs hold no MUCT table",
-                         param="group")
     if not any(u.fits for u in units):
         problems = [e for u in units for e in u.planned_errors] + notes
         raise InputError(problems[0] if len(problems) == 1 else
                          f"nothing to fit ({len(problems)} problems): " + "; ".join(problems))
+    if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
+        raise InputError("group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a usable "
+                         "face", param="group")
     for note in notes:
         warn(note)
     return units

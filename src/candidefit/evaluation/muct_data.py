@@ -177,7 +177,9 @@ def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 
                            "MUCT header", " (expected name,tag,x00,y00,…,x67,y67)")
     faces = list(by_name.values())
     if not faces:
-        raise InputError("no usable face in the MUCT landmark file", path)
+        first = f": {len(skipped)} rows skipped, the first (line {skipped[0].line}" if skipped else ""
+        first += f", {skipped[0].name}): {skipped[0].reason}" if skipped else ""
+        raise InputError("no usable face in the MUCT landmark file" + first, path)
     _check_mirrors(faces, path, warn)
     return MuctData(path, tuple(faces), tuple(skipped))
 
