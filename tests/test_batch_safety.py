@@ -456,6 +456,33 @@ def test_resume_after_the_input_changed_is_refused(in_process, table, tmp_path, 
     assert df.item.tolist() == [line.split(",")[0] for line in same_size.splitlines()[1:]]
 
 
+def test_retry_failed_refits_a_failed_photo_fixed_since(in_process, shared_dir, tmp_path, capsys):
+    """A truncated photo (an error row) fixed since: --retry-failed refits its unit (resume without
+    it refuses the change); a photo changed since whose unit had succeeded is still refused."""
+    import candidefit.batch
+
+    folder = tmp_path / "rf"
+    folder.mkdir()
+    photo, good = folder / "a.jpg", (shared_dir / "images" / "einstein.jpg").read_bytes()
+    photo.write_bytes(good[:20000])
+    out = tmp_path / "out"
+    args = (str(folder), "-o", str(out), "--no-progress")
+    rc, err = _main(capsys, *args)
+    assert rc == 2 and len(in_process) == 1 and "truncated" in err, err  # nothing fitted
+    photo.write_bytes(good)
+    rc, err = _main(capsys, *args)
+    assert rc == 2 and f"({photo}: 20000 bytes then, {len(good)} now)" in _one_error_line(err), err
+    rc, err = _main(capsys, *args, "--retry-failed")
+    assert rc == 0 and len(in_process) == 2, err
+    df = candidefit.batch.read(out)
+    assert len(df) == 1 and df.error.isna().all() and df.face.tolist() == [0]
+    photo.write_bytes(good + b"\0")  # changed again, and its rows are of the old photo now
+    before = _tree(out)
+    rc, err = _main(capsys, *args, "--retry-failed")
+    assert rc == 2 and f"({photo}: {len(good)} bytes then, {len(good) + 1} now)" in _one_error_line(err), err
+    assert len(in_process) == 2 and _tree(out) == before
+
+
 @pytest.mark.slow
 def test_resume_after_a_photo_was_added_to_a_folder_is_refused(in_process, shared_dir, tmp_path, capsys):
     """A folder input: a photo added since the dataset was made is named, exit 2, nothing fitted."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import hashlib
 import os
 import stat
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from candidefit.batch.units import FailedInput, LandmarkFile, PhotoChunk, WorkUnit
@@ -78,35 +78,35 @@ def record_inputs(units: Iterable[WorkUnit], previous: dict | None = None,
     return out
 
 
-def _difference(old: dict, new: dict) -> tuple[str, str] | None:
-    """The first file that changed between two records of one input, and how (None: none)."""
+def _differences(old: dict, new: dict) -> Iterator[tuple[str, str]]:
+    """The files that changed between two records of one input, and how."""
     for path in sorted(set(old) | set(new)):
         a, b = old.get(path), new.get(path)
         if path not in old or path not in new:
-            return path, "added" if path not in old else "removed"
-        if (a is None) != (b is None):
-            return path, "readable now" if a is None else "unreadable now"
-        if a is None or b is None:
+            yield path, "added" if path not in old else "removed"
+        elif (a is None) != (b is None):
+            yield path, "readable now" if a is None else "unreadable now"
+        elif a is None or b is None:
             continue
-        if a.get("size") != b.get("size"):
-            return path, f"{a.get('size')} bytes then, {b.get('size')} now"
-        if a.get("sha256") != b.get("sha256"):
-            return path, "modified, its content differs"
-    return None
+        elif a.get("size") != b.get("size"):
+            yield path, f"{a.get('size')} bytes then, {b.get('size')} now"
+        elif a.get("sha256") != b.get("sha256"):
+            yield path, "modified, its content differs"
 
 
-def check_unchanged(previous: dict | None, now: dict[str, dict]) -> None:
+def check_unchanged(previous: dict | None, now: dict[str, dict],
+                    refitted: Callable[[str], bool] = lambda path: False) -> None:
     """Refuse (InputError naming the input and the change) a resume whose inputs changed since
-    ``previous`` (the manifest's ``inputs``; None: nothing checked)."""
+    ``previous`` (the manifest's ``inputs``; None: nothing checked), but a file whose units are all
+    ``refitted`` (a file added or removed changes the plan: always refused)."""
     if not isinstance(previous, dict):
         return
     for name, entry in now.items():
         old = previous.get(name)
         if not isinstance(old, dict) or not isinstance(old.get("files"), dict):
             continue
-        changed = _difference(old["files"], entry["files"])
-        if changed is not None:
-            path, how = changed
-            what = how if path == entry["source"] else f"{path}: {how}"
-            raise InputError(f"changed since the dataset was made ({what}): its rows there are of the old input; "
-                             "start again with resume=False, or use another output folder", entry["source"])
+        for path, how in _differences(old["files"], entry["files"]):
+            if how in ("added", "removed") or not refitted(path):
+                what = how if path == entry["source"] else f"{path}: {how}"
+                raise InputError(f"changed since the dataset was made ({what}): its rows there are of the old "
+                                 "input; start again with resume=False, or use another output folder", entry["source"])

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from candidefit.batch import dataset
-from candidefit.batch.inputs import check_unchanged, record_inputs
+from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler
 from candidefit.batch.units import MuctChunk
@@ -405,10 +405,10 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     _check_fingerprint(out, previous, fingerprint, settings)
     records = record_inputs(units, previous.get("inputs") if previous is not None else None, folders)
     if previous is not None:
-        check_unchanged(previous.get("inputs"), records)  # no stale rows beside new ones
-    dataset.remove_stale(out)
-    if previous is not None:
         units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
+        retried = _retried(units, previous["units"], out) if retry_failed else (lambda path: False)
+        check_unchanged(previous.get("inputs"), records, retried)  # no stale rows beside new ones
+    dataset.remove_stale(out)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
     on_disk = dataset.done_keys(out)
     # retry_failed: also those on disk with an error row
@@ -423,6 +423,29 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
+
+
+def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bool]:
+    """Whether ``retry_failed`` refits every unit that reads an input file (so that a file changed
+    since leaves no stale row): its input planned into the manifest's units, each holding an error
+    row or not on disk yet."""
+    def folder(key: str) -> str:
+        return key.split("/")[0]
+
+    before: dict[str, set[str]] = {}
+    for e in previous_units:
+        before.setdefault(folder(e["key"]), set()).add(e["key"])
+    now: dict[str, set[str]] = {}
+    for u in units:
+        now.setdefault(folder(u.key), set()).add(u.key)
+    on_disk = dataset.done_keys(out)
+
+    def retried(path: str) -> bool:
+        readers = [u for u in units if path in unit_files(u)]
+        return bool(readers) and all(now[folder(u.key)] == before.get(folder(u.key))
+                                     and (u.key not in on_disk or _count(out, [u.key])[1] > 0) for u in readers)
+
+    return retried
 
 
 def _planned(inputs, config, warn) -> list:
