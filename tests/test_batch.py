@@ -169,7 +169,7 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slic
     stdout, stderr = r.communicate(timeout=180)
     assert r.returncode == 1, stderr  # the 2 bad rows
     assert "batch: 90 faces, 2 failures" in stdout
-    assert f"({10} units, {10 - done_at_kill} run now)" in stdout
+    assert f"(10 units); this run: {10 - done_at_kill} units, " in stdout
     _same(batch.read(out), expected)
     assert not list(out.rglob(".candidefit-tmp-*"))
 

@@ -399,6 +399,24 @@ def table(shared_dir, tmp_path) -> tuple[Path, list[str]]:
     return path, lines
 
 
+def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, tmp_path, capsys):
+    """A table run into a folder that holds a landmark file's run: ``faces``, ``failures`` and
+    ``units`` count the whole dataset (2 units, 11 faces), ``units_run``/``faces_run`` this run's;
+    the summary line says which is which."""
+    import json
+
+    from candidefit.cli.app import main
+
+    out = tmp_path / "out"
+    _made(capsys, pts, out)
+    rc = main(["batch", str(table[0]), "-o", str(out), *PTS_ARGS, "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and (d["units"], d["faces"], d["failures"], d["units_run"], d["faces_run"]) == (2, 11, 0, 1, 10)
+    rc = main(["batch", str(table[0]), "-o", str(out), *PTS_ARGS])
+    assert rc == 0 and capsys.readouterr().out.startswith(
+        f"batch: 11 faces, 0 failures in {out} (2 units); this run: 0 units, 0 faces in ")
+
+
 @pytest.mark.parametrize("extra", [(), ("--group", "subject")])
 def test_a_table_of_other_face_names_says_why_it_has_no_face(in_process, table, tmp_path, capsys, extra):
     """A MUCT-style table whose faces are named otherwise (face000, ...): the one error line gives the

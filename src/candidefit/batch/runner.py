@@ -61,9 +61,9 @@ class BatchPlugin(_PluginBase):
 
 @dataclass
 class BatchSummary:
-    """What a batch run did and what the dataset holds: ``units`` planned and ``units_run``,
-    ``faces`` and ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`),
-    ``faces_run`` by this run, ``seconds`` (cluster start-up included), ``faces_per_s``, the
+    """What the dataset holds (also the inputs of earlier runs into it): ``units``, ``faces`` and
+    ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`); what this run did:
+    ``units_run``, ``faces_run``, ``seconds`` (cluster start-up included), ``faces_per_s``, the
     cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh),
     ``memory_per_worker_mb``; ``complete`` False when interrupted (by the signal named
     ``interrupted_by``)."""
@@ -415,7 +415,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
-    summary.units, summary.units_run = len(units), len(todo)
+    summary.units, summary.units_run = len(manifest["units"]), len(todo)
     if todo:
         _run_units(job, todo, summary, done, total)
     else:

@@ -129,7 +129,8 @@ def _report(s, json_out: bool) -> None:
     if json_out:
         _print_json(s.to_dict())
     else:
-        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units, {s.units_run} run "
-                    f"now); {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on {s.workers} worker(s)")
+        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units); this run: "
+                    f"{s.units_run} units, {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on "
+                    f"{s.workers} worker(s)")
     if s.failures:
         raise typer.Exit(1 if s.faces else 2)
