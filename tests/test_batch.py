@@ -594,6 +594,9 @@ def test_a_video_is_cut_into_frame_ranges_whose_rows_are_the_whole_videos(small_
             assert a.keys() == b.keys()
             assert all(a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k]))
                        for k in a), clip
+    # t_read_s: each row's decoding time since the frame fitted before it (the skipped frame too)
+    reads = [r["t_read_s"] for r in units[2].rows(state, config)]
+    assert len(reads) == 3 and all(0 < t < 2 for t in reads), reads
     # a range past the end of the frames (a container that declares too many): no rows, no error
     past = VideoRange(units[0].input, str(small_clip[0]), 3, every=1, frames=20, start=15, stop=None)
     assert past.rows(state, BatchConfig()) == []

@@ -343,6 +343,7 @@ class VideoFile(WorkUnit):
                 return []  # the video ends before this range (its container declared more frames)
             return [face_row(state.model, self._base(0, frame=self.start), error=error_message(exc))]
         try:
+            mark = time.perf_counter()  # t_read_s: the decoding since the last frame fitted (skipped ones too)
             for index, time_s, frame in frames:
                 if self.stop is not None and index >= self.stop:
                     break
@@ -353,11 +354,13 @@ class VideoFile(WorkUnit):
                     fit = fit_image(frame, state.detector(config), model=state.model, options=config.options,
                                     search=FaceSearch(config.all_faces, config.min_score),
                                     start=FrameStart(fitters=state.fitters))
-                    fit.timing["read"] = 0.0
+                    fit.timing["read"] = t - mark
                     out += _image_rows(self, state, config, len(out), fit, None, index, time_s, False)
                 except Exception as exc:  # noqa: BLE001 - recorded against this frame
                     out.append(face_row(state.model, self._base(len(out), frame=index, time_s=time_s),
-                                        timing={"fit": time.perf_counter() - t}, error=error_message(exc)))
+                                        timing={"read": t - mark, "fit": time.perf_counter() - t},
+                                        error=error_message(exc)))
+                mark = time.perf_counter()
         finally:
             frames.close()
         return out
