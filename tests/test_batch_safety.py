@@ -399,6 +399,19 @@ def table(shared_dir, tmp_path) -> tuple[Path, list[str]]:
     return path, lines
 
 
+def test_a_landmark_file_without_a_size_names_the_flag(in_process, pts, table, tmp_path, capsys):
+    """A .pts without a photo beside it and without --image-size names the flag, alone (the one error
+    line) and beside a table (its failure line); the row keeps the library's words."""
+    import candidefit.batch
+
+    why = f"{pts}: no photo of the same name beside the landmark file, and no image size given"
+    rc, err = _main(capsys, str(pts), "-o", str(tmp_path / "a"), "--no-progress")
+    assert rc == 2 and _one_error_line(err) == f"candidefit: error: {why} (--image-size)", err
+    rc, err = _main(capsys, str(pts), str(table[0]), "-o", str(tmp_path / "b"), "--no-progress")
+    assert rc == 1 and _one_error_line(err) == f"candidefit: error: {why} (--image-size)", err
+    assert candidefit.batch.read(tmp_path / "b").error.dropna().tolist() == [f"{why} (image_size)"]
+
+
 def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, tmp_path, capsys):
     """A table run into a folder that holds a landmark file's run: ``faces``, ``failures`` and
     ``units`` count the whole dataset (2 units, 11 faces), ``units_run``/``faces_run`` this run's;

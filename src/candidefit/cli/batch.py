@@ -40,16 +40,26 @@ from candidefit.errors import InputError
 
 __all__ = ["batch"]
 
+#: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
+_FLAG_WORDS = {"resume=False": "--restart", "(image_size)": "(--image-size)", ": max_pixels ": ": --max-pixels "}
+
+
+def _flagged(message: str) -> str:
+    """``message`` naming flags where the library names its arguments (:data:`_FLAG_WORDS`)."""
+    for words, flag in _FLAG_WORDS.items():
+        message = message.replace(words, flag)
+    return message
+
+
 @contextmanager
-def _restart_named() -> Iterator[None]:
-    """An InputError that tells to start again with ``resume=False`` (the library's argument) tells
-    to give ``--restart``."""
+def _flags_named() -> Iterator[None]:
+    """An InputError of the library names the flags (:func:`_flagged`): ``resume=False`` as ``--restart``."""
     try:
         yield
     except InputError as exc:
-        if "resume=False" not in exc.message:
+        if _flagged(exc.message) == exc.message:
             raise
-        raise InputError(exc.message.replace("resume=False", "--restart"), exc.path, exc.line, exc.param) from None
+        raise InputError(_flagged(exc.message), exc.path, exc.line, exc.param) from None
 
 
 def _rate(faces_per_s: float) -> str:
@@ -107,7 +117,7 @@ def batch(
     check_scheme(scheme, m)
     if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") for p in inputs):
         ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one")
-    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _restart_named():
+    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _flags_named():
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
@@ -123,7 +133,7 @@ def _report(s, json_out: bool) -> None:
     """The failures of a run (one line each, at most those the summary lists), then its summary
     (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
     for line in s.failed:
-        error_line(line.replace(": max_pixels ", ": --max-pixels ", 1))  # the rows keep the library's words
+        error_line(_flagged(line))  # the rows keep the library's words
     if s.failures > len(s.failed):
         error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
     if json_out:
