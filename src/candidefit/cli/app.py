@@ -21,6 +21,7 @@ from candidefit.cli.common import (
     HelpGroup,
     JsonOpt,
     ModelOpt,
+    ModelPathOpt,
     cli_message,
     error_line,
     json_printed,
@@ -215,7 +216,7 @@ def _check_replaced(file: Path, force: bool) -> None:
 
 
 @model_app.command("path", cls=HelpCommand)
-def model_path(model: Path | None = ModelOpt):
+def model_path(model: Path | None = ModelPathOpt):
     """Print where the model is found (and every place searched)."""
     from candidefit.model.lookup import find_model, model_search_path
 

@@ -14,9 +14,9 @@ import typer
 
 from candidefit.util.paths import output_folder, shown_path
 
-__all__ = ["ModelOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message", "error_line",
-           "warning_line", "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup", "SCHEMES",
-           "output_folder", "output_kept_only_if_written", "note_cold_kernels", "interruptible",
+__all__ = ["ModelOpt", "ModelPathOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message",
+           "error_line", "warning_line", "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup",
+           "SCHEMES", "output_folder", "output_kept_only_if_written", "note_cold_kernels", "interruptible",
            "printable"]
 
 #: In a help text: the landmark scheme names (:data:`candidefit.fit.schemes.SCHEME_NAMES`), filled
@@ -37,6 +37,10 @@ def _model_path(value: str):
 
 ModelOpt = typer.Option(None, "--model", parser=_model_path, metavar="PATH",
                         help="CANDIDE-3 .wfm file (default: the one 'candidefit model path' finds).")
+#: ``model path``'s ``--model``: the places it searches (without naming itself).
+ModelPathOpt = typer.Option(None, "--model", parser=_model_path, metavar="PATH",
+                            help="CANDIDE-3 .wfm file to look at first (then $CANDIDEFIT_MODEL, the per-user data "
+                            "folder, ../shared/candide3/).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 #: What ``str.splitlines`` breaks a line at, and the other control characters (C0, DEL, C1).

@@ -183,8 +183,8 @@ def real(images: Path | None = typer.Option(None, "--images", help="Folder of ph
                                             "where there are (default $CANDIDEFIT_SHARED/images, else "
                                             "../shared/images)."),
          no_detect: bool = typer.Option(False, "--no-detect", help="Annotated faces only (no dlib group)."),
-         detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead, the photos through dlib and "
-                                      "mediapipe."),
+         detector: str = typer.Option("dlib", "--detector", help="mediapipe: instead of the evaluation, compare "
+                                      "dlib's and MediaPipe's faces on the photos (times, landmark error / IOD)."),
          lambda_t: float = LambdaOpt, lambda_c: float = LambdaCOpt, variants: str | None = VariantsOpt,
          no_sweeps: bool = NoSweepsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,
          json_out: bool = JsonOpt, model: Path | None = ModelOpt):
