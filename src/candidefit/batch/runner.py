@@ -429,21 +429,19 @@ def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bo
     """Whether ``retry_failed`` refits every unit that reads an input file (so that a file changed
     since leaves no stale row): its input planned into the manifest's units, each holding an error
     row or not on disk yet."""
-    def folder(key: str) -> str:
-        return key.split("/")[0]
+    def by_input(keys: Iterable[str]) -> dict[str, set[str]]:
+        out: dict[str, set[str]] = {}
+        for k in keys:
+            out.setdefault(k.split("/")[0], set()).add(k)
+        return out
 
-    before: dict[str, set[str]] = {}
-    for e in previous_units:
-        before.setdefault(folder(e["key"]), set()).add(e["key"])
-    now: dict[str, set[str]] = {}
-    for u in units:
-        now.setdefault(folder(u.key), set()).add(u.key)
+    before, now = by_input([e["key"] for e in previous_units]), by_input([u.key for u in units])
     on_disk = dataset.done_keys(out)
 
     def retried(path: str) -> bool:
         readers = [u for u in units if path in unit_files(u)]
-        return bool(readers) and all(now[folder(u.key)] == before.get(folder(u.key))
-                                     and (u.key not in on_disk or _count(out, [u.key])[1] > 0) for u in readers)
+        return bool(readers) and all(now[f] == before.get(f) and (u.key not in on_disk or _count(out, [u.key])[1] > 0)
+                                     for u in readers for f in [u.key.split("/")[0]])
 
     return retried
 

@@ -57,8 +57,6 @@ def _flags_named() -> Iterator[None]:
     try:
         yield
     except InputError as exc:
-        if _flagged(exc.message) == exc.message:
-            raise
         raise InputError(_flagged(exc.message), exc.path, exc.line, exc.param) from None
 
 
