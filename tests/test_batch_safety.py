@@ -412,6 +412,17 @@ def test_a_landmark_file_without_a_size_names_the_flag(in_process, pts, table, t
     assert candidefit.batch.read(tmp_path / "b").error.dropna().tolist() == [f"{why} (image_size)"]
 
 
+def test_a_photo_whose_faces_score_too_low_names_the_flag(in_process, shared_dir, tmp_path, capsys):
+    """``--min-score`` above every detection: the failure line names --min-score (the row: min_score)."""
+    import candidefit.batch
+
+    photo = shared_dir / "images" / "obama.jpg"
+    rc, err = _main(capsys, str(photo), "-o", str(tmp_path / "o"), "--min-score", "100", "--no-progress")
+    line = _one_error_line(err)
+    assert rc == 2 and line == f"candidefit: error: {photo}: no face found scoring at least --min-score (1 below it)"
+    assert "at least min_score (" in candidefit.batch.read(tmp_path / "o").error[0]
+
+
 def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, tmp_path, capsys):
     """A table run into a folder that holds a landmark file's run: ``faces``, ``failures`` and
     ``units`` count the whole dataset (2 units, 11 faces), ``units_run``/``faces_run`` this run's;
