@@ -286,7 +286,8 @@ def test_links_inside_the_dataset_are_refused(in_process, pts, tmp_path, capsys,
             candidefit.batch.read(out)
 
 
-@pytest.mark.parametrize("entry", ["input=survey2024/responses.csv", "_overlays/mine/notes.txt"])
+@pytest.mark.parametrize("entry", ["input=survey2024/responses.csv", "input=survey2024/part-00000.parquet",
+                                   "_overlays/mine/notes.txt"])
 @pytest.mark.parametrize("manifest", [False, True])
 def test_restart_removes_only_the_manifests_entries(in_process, pts, tmp_path, capsys, entry, manifest):
     """An ``input=*`` folder or ``_overlays/*`` entry that no unit of the manifest names (or in a

@@ -97,7 +97,7 @@ def _open_lock(path: Path) -> tuple[int, bool]:
 @contextmanager
 def locked(out: Path) -> Iterator[None]:
     """Hold the dataset's lock ``OUT/_lock`` while inside (one run at a time; ``out`` made if
-    missing); a run that fails before any partition is on disk removes the lock file and the
+    missing); a run that fails before writing a partition removes the lock file and the
     manifest it made. InputError when another run holds it (naming its process)."""
     out = Path(out)
     path = out / LOCK
@@ -108,12 +108,13 @@ def locked(out: Path) -> Iterator[None]:
         raise InputError(f"cannot make the folder: {exc.strerror or exc}", out) from None
     fd, made = _open_lock(path)
     manifest_made = not os.path.lexists(out / MANIFEST)
+    before = set(_partitions(out))
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
     except BaseException:
-        if not _partitions(out):
+        if not set(_partitions(out)) - before:  # no partition written by this run
             for p, mine in ((out / MANIFEST, manifest_made), (path, made)):
                 if mine:
                     p.unlink(missing_ok=True)
