@@ -169,7 +169,7 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slic
     stdout, stderr = r.communicate(timeout=180)
     assert r.returncode == 1, stderr  # the 2 bad rows
     assert "batch: 90 faces, 2 failures" in stdout
-    assert f"({10} units, {10 - done_at_kill} run now)" in stdout
+    assert f"(10 units); this run: {10 - done_at_kill} units, " in stdout
     _same(batch.read(out), expected)
     assert not list(out.rglob(".candidefit-tmp-*"))
 
@@ -376,7 +376,8 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     assert units[9].image == str(shared_dir / "images" / "einstein.jpg")
     assert units[10].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
     assert "not a photo, video, landmark file" in units[11].message
-    assert warned == [f"{shared_dir / 'images'}: skipped 3 files (not a photo or video by its extension): "
+    assert warned == [f"{shared_dir / 'images'}: skipped 3 files (not a photo or video by its extension, or "
+                      "candidefit's NAME_overlay.png): "
                       "README.md, einstein.pts, image_0010.pts"]
     assert units[10].planned_errors == (units[10].message,) and units[5].planned_errors == ()
     assert units[4].planned_errors[0].startswith(f"{muct_slice}:47: ")
@@ -530,8 +531,12 @@ def test_fingerprint_and_manifest(tmp_path):
     (tmp_path / a.key).parent.mkdir()
     (tmp_path / a.key).write_bytes(b"")
     (tmp_path / "mine.txt").write_text("kept")
+    (tmp_path / "_overlays" / "a-1").mkdir(parents=True)
+    (tmp_path / "_overlays" / "a-1" / "a_overlay.png").write_bytes(b"png")
     assert done_keys(tmp_path) == {a.key}
-    remove_dataset(tmp_path)
+    remove_dataset(tmp_path, None)  # no manifest: nothing is removed
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["_manifest.json", "_overlays", "input=a-1", "mine.txt"]
+    remove_dataset(tmp_path, m2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
     (tmp_path / MANIFEST).write_text('{"format": "something else"}')
     with pytest.raises(InputError, match="not a candidefit batch manifest"):
@@ -589,6 +594,9 @@ def test_a_video_is_cut_into_frame_ranges_whose_rows_are_the_whole_videos(small_
             assert a.keys() == b.keys()
             assert all(a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k]))
                        for k in a), clip
+    # t_read_s: each row's decoding time since the frame fitted before it (the skipped frame too)
+    reads = [r["t_read_s"] for r in units[2].rows(state, config)]
+    assert len(reads) == 3 and all(0 < t < 2 for t in reads), reads
     # a range past the end of the frames (a container that declares too many): no rows, no error
     past = VideoRange(units[0].input, str(small_clip[0]), 3, every=1, frames=20, start=15, stop=None)
     assert past.rows(state, BatchConfig()) == []

@@ -286,6 +286,35 @@ def test_links_inside_the_dataset_are_refused(in_process, pts, tmp_path, capsys,
             candidefit.batch.read(out)
 
 
+@pytest.mark.parametrize("entry", ["input=survey2024/responses.csv", "input=survey2024/part-00000.parquet",
+                                   "_overlays/mine/notes.txt"])
+@pytest.mark.parametrize("manifest", [False, True])
+def test_restart_removes_only_the_manifests_entries(in_process, pts, tmp_path, capsys, entry, manifest):
+    """An ``input=*`` folder or ``_overlays/*`` entry that no unit of the manifest names (or in a
+    folder without one, a Hive dataset of the user's): one line naming it, exit 2, nothing removed,
+    also by --restart; once it is gone, --restart refits and keeps the folder's other files."""
+    out = tmp_path / "out"
+    if manifest:
+        _made(capsys, pts, out)
+    foreign = out / entry
+    foreign.parent.mkdir(parents=True)
+    foreign.write_text("my data\n")
+    (out / "mine.txt").write_text("kept\n")
+    before = _tree(tmp_path)
+    for extra in ((), ("--restart",), ("--retry-failed",)):
+        rc, err = _main(capsys, str(pts), "-o", str(out), *PTS_ARGS, *extra)
+        line = _one_error_line(err)
+        assert rc == 2 and f"{foreign.parent}: is not this batch's" in line, err
+        assert ("no unit of its _manifest.json names it" if manifest else "the folder has no _manifest.json") in line
+        assert _tree(tmp_path) == before
+    foreign.unlink()
+    foreign.parent.rmdir()
+    rc, err = _main(capsys, str(pts), "-o", str(out), *PTS_ARGS, "--restart")
+    assert rc == 0 and len(in_process) == 1 + manifest, err
+    assert [p.name[:15] for p in out.glob("input=*")] == ["input=face.pts-"]
+    assert (out / "mine.txt").read_text() == "kept\n" and not list(out.glob("_overlays/*"))
+
+
 # ------------------------------------------------------------------ 3. two runs on one folder
 
 
@@ -371,6 +400,63 @@ def table(shared_dir, tmp_path) -> tuple[Path, list[str]]:
     return path, lines
 
 
+def test_a_landmark_file_without_a_size_names_the_flag(in_process, pts, table, tmp_path, capsys):
+    """A .pts without a photo beside it and without --image-size names the flag, alone (the one error
+    line) and beside a table (its failure line); the row keeps the library's words."""
+    import candidefit.batch
+
+    why = f"{pts}: no photo of the same name beside the landmark file, and no image size given"
+    rc, err = _main(capsys, str(pts), "-o", str(tmp_path / "a"), "--no-progress")
+    assert rc == 2 and _one_error_line(err) == f"candidefit: error: {why} (--image-size)", err
+    rc, err = _main(capsys, str(pts), str(table[0]), "-o", str(tmp_path / "b"), "--no-progress")
+    assert rc == 1 and _one_error_line(err) == f"candidefit: error: {why} (--image-size)", err
+    assert candidefit.batch.read(tmp_path / "b").error.dropna().tolist() == [f"{why} (image_size)"]
+
+
+def test_a_photo_whose_faces_score_too_low_names_the_flag(in_process, shared_dir, tmp_path, capsys):
+    """``--min-score`` above every detection: the failure line names --min-score (the row: min_score)."""
+    import candidefit.batch
+
+    photo = shared_dir / "images" / "obama.jpg"
+    rc, err = _main(capsys, str(photo), "-o", str(tmp_path / "o"), "--min-score", "100", "--no-progress")
+    line = _one_error_line(err)
+    assert rc == 2 and line == f"candidefit: error: {photo}: no face found scoring at least --min-score (1 below it)"
+    assert "at least min_score (" in candidefit.batch.read(tmp_path / "o").error[0]
+
+
+def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, tmp_path, capsys):
+    """A table run into a folder that holds a landmark file's run: ``faces``, ``failures`` and
+    ``units`` count the whole dataset (2 units, 11 faces), ``units_run``/``faces_run`` this run's;
+    the summary line says which is which."""
+    import json
+
+    from candidefit.cli.app import main
+
+    out = tmp_path / "out"
+    _made(capsys, pts, out)
+    rc = main(["batch", str(table[0]), "-o", str(out), *PTS_ARGS, "--json"])
+    d = json.loads(capsys.readouterr().out)
+    assert rc == 0 and (d["units"], d["faces"], d["failures"], d["units_run"], d["faces_run"]) == (2, 11, 0, 1, 10)
+    rc = main(["batch", str(table[0]), "-o", str(out), *PTS_ARGS])
+    assert rc == 0 and capsys.readouterr().out.startswith(
+        f"batch: 11 faces, 0 failures in {out} (2 units); this run: 0 units, 0 faces in ")
+
+
+@pytest.mark.parametrize("extra", [(), ("--group", "subject")])
+def test_a_table_of_other_face_names_says_why_it_has_no_face(in_process, table, tmp_path, capsys, extra):
+    """A MUCT-style table whose faces are named otherwise (face000, ...): the one error line gives the
+    first skipped row's reason (the MUCT naming), also with --group subject; nothing is made."""
+    path, lines = table
+    rows = [",".join([f"face{k:03d}", *line.split(",")[1:]]) for k, line in enumerate(lines[1:11])]
+    path.write_text("\n".join([lines[0], *rows]) + "\n", encoding="utf-8")
+    out = tmp_path / "out"
+    rc, err = _main(capsys, str(path), "-o", str(out), "--no-progress", *extra)
+    assert rc == 2 and _one_error_line(err) == (
+        f"candidefit: error: {path}: no usable face in the MUCT landmark file: 10 rows skipped, the first (line 2, "
+        "face000): the name does not follow the MUCT naming iSSSLC-GX (e.g. i000qa-fn)"), err
+    assert not out.exists() and in_process == []
+
+
 def test_resume_after_the_input_changed_is_refused(in_process, table, tmp_path, capsys):
     """The table with a row removed and another added, or the same size with one value changed:
     one line naming the table and what changed, exit 2, the dataset untouched; touched only
@@ -411,6 +497,33 @@ def test_resume_after_the_input_changed_is_refused(in_process, table, tmp_path, 
     assert rc == 0 and len(in_process) == 6, err
     df = candidefit.batch.read(out)
     assert df.item.tolist() == [line.split(",")[0] for line in same_size.splitlines()[1:]]
+
+
+def test_retry_failed_refits_a_failed_photo_fixed_since(in_process, shared_dir, tmp_path, capsys):
+    """A truncated photo (an error row) fixed since: --retry-failed refits its unit (resume without
+    it refuses the change); a photo changed since whose unit had succeeded is still refused."""
+    import candidefit.batch
+
+    folder = tmp_path / "rf"
+    folder.mkdir()
+    photo, good = folder / "a.jpg", (shared_dir / "images" / "einstein.jpg").read_bytes()
+    photo.write_bytes(good[:20000])
+    out = tmp_path / "out"
+    args = (str(folder), "-o", str(out), "--no-progress")
+    rc, err = _main(capsys, *args)
+    assert rc == 2 and len(in_process) == 1 and "truncated" in err, err  # nothing fitted
+    photo.write_bytes(good)
+    rc, err = _main(capsys, *args)
+    assert rc == 2 and f"({photo}: 20000 bytes then, {len(good)} now)" in _one_error_line(err), err
+    rc, err = _main(capsys, *args, "--retry-failed")
+    assert rc == 0 and len(in_process) == 2, err
+    df = candidefit.batch.read(out)
+    assert len(df) == 1 and df.error.isna().all() and df.face.tolist() == [0]
+    photo.write_bytes(good + b"\0")  # changed again, and its rows are of the old photo now
+    before = _tree(out)
+    rc, err = _main(capsys, *args, "--retry-failed")
+    assert rc == 2 and f"({photo}: {len(good)} bytes then, {len(good) + 1} now)" in _one_error_line(err), err
+    assert len(in_process) == 2 and _tree(out) == before
 
 
 @pytest.mark.slow

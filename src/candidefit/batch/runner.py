@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from candidefit.batch import dataset
-from candidefit.batch.inputs import check_unchanged, record_inputs
+from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import MuctChunk
@@ -62,9 +62,9 @@ class BatchPlugin(_PluginBase):
 
 @dataclass
 class BatchSummary:
-    """What a batch run did and what the dataset holds: ``units`` planned and ``units_run``,
-    ``faces`` and ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`),
-    ``faces_run`` by this run, ``seconds`` (cluster start-up included), ``faces_per_s``, the
+    """What the dataset holds (also the inputs of earlier runs into it): ``units``, ``faces`` and
+    ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`); what this run did:
+    ``units_run``, ``faces_run``, ``seconds`` (cluster start-up included), ``faces_per_s``, the
     cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh),
     ``memory_per_worker_mb``; ``complete`` False when interrupted (by the signal named
     ``interrupted_by``)."""
@@ -395,24 +395,25 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
+    dataset.check_owned(out, previous)
     fingerprint, settings = job.config.fingerprint(), job.config.fingerprint_fields()
     if not resume:
-        dataset.remove_dataset(out)
+        dataset.remove_dataset(out, previous)
         previous = None
     _check_fingerprint(out, previous, fingerprint, settings)
     records = record_inputs(units, previous.get("inputs") if previous is not None else None, folders)
     if previous is not None:
-        check_unchanged(previous.get("inputs"), records)  # no stale rows beside new ones
-    dataset.remove_stale(out)
-    if previous is not None:
         units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
+        retried = _retried(units, previous["units"], out) if retry_failed else (lambda path: False)
+        check_unchanged(previous.get("inputs"), records, retried)  # no stale rows beside new ones
+    dataset.remove_stale(out)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
     on_disk = dataset.done_keys(out)
     # retry_failed: also those on disk with an error row
     todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
-    summary.units, summary.units_run = len(units), len(todo)
+    summary.units, summary.units_run = len(manifest["units"]), len(todo)
     if todo:
         _run_units(job, todo, summary, done, total)
     else:
@@ -422,18 +423,39 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     summary.faces_run = _count(out, [u.key for u in todo])[0]
 
 
+def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bool]:
+    """Whether ``retry_failed`` refits every unit that reads an input file (so that a file changed
+    since leaves no stale row): its input planned into the manifest's units, each holding an error
+    row or not on disk yet."""
+    def by_input(keys: Iterable[str]) -> dict[str, set[str]]:
+        out: dict[str, set[str]] = {}
+        for k in keys:
+            out.setdefault(k.split("/")[0], set()).add(k)
+        return out
+
+    before, now = by_input([e["key"] for e in previous_units]), by_input([u.key for u in units])
+    on_disk = dataset.done_keys(out)
+
+    def retried(path: str) -> bool:
+        readers = [u for u in units if path in unit_files(u)]
+        return bool(readers) and all(now[f] == before.get(f) and (u.key not in on_disk or _count(out, [u.key])[1] > 0)
+                                     for u in readers for f in [u.key.split("/")[0]])
+
+    return retried
+
+
 def _planned(inputs, config, warn) -> list:
     """The units of ``inputs`` (:func:`candidefit.batch.plan.plan_units`), the planning's warnings
     passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
-    if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
-        raise InputError("group 'subject' groups a MUCT table's faces, and the inputs hold no MUCT table",
-                         param="group")
     if not any(u.fits for u in units):
         problems = [e for u in units for e in u.planned_errors] + notes
         raise InputError(problems[0] if len(problems) == 1 else
                          f"nothing to fit ({len(problems)} problems): " + "; ".join(problems))
+    if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
+        raise InputError("group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a usable "
+                         "face", param="group")
     for note in notes:
         warn(note)
     return units
