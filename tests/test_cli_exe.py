@@ -158,7 +158,7 @@ def test_bench_json(model_path):
     assert d["fit_many_faces"] == 1002  # the 3 faces repeated to at least 1,000 (steady state)
     assert "DLT-S-lambda" in d["methods"] and "A6-WP" in d["methods"]
     for name, m in d["methods"].items():
-        assert m["ms_median"] == m["cpu_ms_median"] > 0 and m["ms_p90"] == m["cpu_ms_p90"], name
+        assert m["cpu_ms_median"] > 0 and "ms_median" not in m, name  # the CPU figures only (no aliases)
         assert m["cpu_ms_median"] <= m["cpu_ms_p90"] and m["wall_ms_median"] <= m["wall_ms_p90"], name
         assert m["cpu_ms_median"] <= m["wall_ms_median"] * 1.05 + 0.05, name
         assert m["cpu_ms_p90"] <= m["wall_ms_p90"] * 1.05 + 0.05, name

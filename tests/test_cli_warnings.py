@@ -48,15 +48,15 @@ def _not_finite_on_call(monkeypatch, bad_calls: set[int]):
 
 
 def _warnings_of_each_fit(monkeypatch, warnings):
-    """Each fit's result gets ``warnings()`` as its warnings (where the Fitter adds its head pose)."""
+    """Each fit's result gets ``warnings()`` as its warnings (where the setup adds its head pose)."""
     import dataclasses
 
-    import candidefit.fit.fitter
+    import candidefit.fit.setup
 
     def with_pose(result):
         return dataclasses.replace(result, warnings=warnings())
 
-    monkeypatch.setattr(candidefit.fit.fitter, "with_head_pose", with_pose)
+    monkeypatch.setattr(candidefit.fit.setup, "with_head_pose", with_pose)
 
 
 def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, capsys):
