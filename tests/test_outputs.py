@@ -283,6 +283,92 @@ def test_same_stems_and_long_stem_via_cli(small_photo, fast_detector, tmp_path):
     assert len(warnings) == 2 and "outputs named face-2" in warnings[0] and "shortened" in warnings[1]
 
 
+# --------------------------------------------------------------------------- no input, no file not ours replaced
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {n: (folder / n).read_bytes() for n in os.listdir(folder)}
+
+
+@pytest.mark.parametrize("mine", ["einstein.json", "einstein_overlay.png", "einstein_face0.obj"])
+def test_a_set_never_replaces_a_file_candidefit_did_not_write(einstein_fit, model, tmp_path, mine):
+    (tmp_path / mine).write_text('{"my": "annotations"}')
+    with pytest.raises(InputError) as err:
+        write_outputs(einstein_fit, tmp_path, model=model)
+    assert str(err.value) == (f"{tmp_path / mine}: not written by candidefit, and the output would replace it: "
+                              "remove it or write the output elsewhere")
+    assert _contents(tmp_path) == {mine: b'{"my": "annotations"}'}  # nothing written, no temporary file
+
+
+def test_a_set_replaces_its_own_files_and_never_an_input(tmp_path):
+    """A rerun replaces the files its manifest (or a ``previous`` one) lists; an input at an output's
+    name (a hard link here) is refused with its parameter, before any file is made."""
+    def commit(tag: bytes, inputs=None):
+        with FileSet(tmp_path, "x.json", previous=["x.partial.json"], inputs=inputs) as fs:
+            fs.temp("x_a.bin").write_bytes(tag)
+            return fs.commit({"outputs": {"files": fs.listing()}})
+
+    commit(b"A")
+    (tmp_path / "x.partial.json").write_text(json.dumps({"outputs": {"files": [{"name": "x_b.bin"}]}}))
+    (tmp_path / "x_b.bin").write_bytes(b"partial")
+    commit(b"B")  # its own x_a.bin replaced, the partial set's x_b.bin and manifest removed
+    assert _contents(tmp_path) == {"x.json": (tmp_path / "x.json").read_bytes(), "x_a.bin": b"B"}
+    os.link(tmp_path / "x_a.bin", tmp_path / "video.mp4")
+    with pytest.raises(InputError) as err:
+        commit(b"C", inputs={"video": tmp_path / "video.mp4"})
+    assert err.value.param == "video" and err.value.path == str(tmp_path / "x_a.bin")
+    assert err.value.message == f"the output would replace the input {tmp_path / 'video.mp4'}: write the output " \
+                                "elsewhere"
+    (tmp_path / "x.partial.json").write_text("a user's notes")
+    with pytest.raises(InputError, match=r"x\.partial\.json: not written by candidefit"):
+        commit(b"D")  # a previous manifest is removed by the commit: it must be one
+    assert (tmp_path / "x_a.bin").read_bytes() == b"B" and not temp_files(tmp_path)
+
+
+def test_fit_refuses_before_fitting_to_replace_its_input_or_a_users_file(shared_dir, tmp_path):
+    """``fit --landmarks X.json --image X.png -o .`` (the landmark file named after its photo) and
+    ``fit X.png`` beside a user's ``X.json`` / ``X_overlay.png``: one line naming the file, exit 2,
+    nothing written; without them two runs in a row both write the set (the second replaces it)."""
+    from candidefit.io.landmarks import read_landmarks
+
+    img, work = shared_dir / "images", tmp_path / "work"
+    work.mkdir()
+    (work / "einstein.jpg").symlink_to(img / "einstein.jpg")
+    points = read_landmarks(img / "einstein.pts")
+    (work / "einstein.json").write_text(json.dumps(np.asarray(getattr(points, "points", points)).tolist()))
+    before = _contents(work)
+    r = run_cli(["fit", "--landmarks", "einstein.json", "--image", "einstein.jpg", "-o", "."], tmp_path, cwd=work)
+    assert r.status == 2 and r.stderr == ("candidefit: error: einstein.json: the output would replace the input "
+                                          "einstein.json: write the output elsewhere\n")
+    assert _contents(work) == before
+    (work / "einstein.json").rename(work / "mine.json")
+    for mine in ("einstein.json", "einstein_overlay.png"):
+        (work / mine).write_text("my own")
+        r = run_cli(["fit", "einstein.jpg", "--json"], tmp_path, cwd=work)  # -o: the current folder
+        why = f"{mine}: not written by candidefit, and the output would replace it: remove it or write the output " \
+              "elsewhere"
+        assert r.status == 2 and r.stderr == f"candidefit: error: {why}\n" and json.loads(r.stdout) == {"error": why}
+        assert (work / mine).read_text() == "my own"
+        (work / mine).unlink()
+    for _ in range(2):
+        r = run_cli(["fit", "--landmarks", "mine.json", "--image", "einstein.jpg", "-o", "."], tmp_path,
+                    cwd=work)
+        assert r.status == 0, r.stderr
+        assert sorted(check_set(work / "einstein.json")) == [
+            "einstein_face0.obj", "einstein_face0.ply", "einstein_overlay.png"]
+
+
+def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_photo, model, tmp_path):
+    from candidefit.photo.tracking import track_video
+
+    clip = _clip(tmp_path / "clip.avi", small_photo, 3)
+    (tmp_path / "clip_track.csv").write_text("frame,mine\n")
+    calls: list = []
+    with pytest.raises(InputError, match=r"clip_track\.csv: not written by candidefit, and the output would"):
+        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_track.csv"]
+
+
 # --------------------------------------------------------------------------- inputs
 
 

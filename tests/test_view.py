@@ -172,6 +172,35 @@ def test_cli_writes_a_page(tmp_path, shared_dir, model_path, model, capsys):
     assert data["kind"] == "photo" and data["title"] == "einstein.json"
 
 
+def _digests(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in folder.iterdir()}
+
+
+def test_the_page_never_replaces_an_input_or_a_file_that_is_no_page(tmp_path, shared_dir, model_path, model, einstein,
+                                                                    capsys):
+    """``-o`` onto the SOURCE, the ``--background`` or any file that is not an earlier page: one line
+    naming it, exit 2, nothing touched; an earlier page is replaced (a rerun works)."""
+    src = write_result(shared_dir, model, tmp_path)
+    table = write_track(einstein[1], model, tmp_path, n=2)
+    (tmp_path / "clip.mp4").write_bytes(b"a video of the user's")
+    (tmp_path / "photo.jpg").write_bytes(b"a photo of the user's")
+    before = _digests(tmp_path)
+    m = ["--model", str(model_path)]
+    cases = [([src, "-o", src], f"{src}: the output would replace the input {src}: "),
+             ([table, "-o", table], f"{table}: the output would replace the input {table}: "),
+             ([table, "-o", tmp_path / "clip.mp4"], f"{tmp_path / 'clip.mp4'}: not a page candidefit wrote, and the "
+                                                    "page would replace it: remove it or write the page elsewhere"),
+             ([src, "--background", tmp_path / "photo.jpg", "-o", tmp_path / "photo.jpg"],
+              f"{tmp_path / 'photo.jpg'}: the output would replace the input {tmp_path / 'photo.jpg'}: ")]
+    for argv, expected in cases:
+        rc, err = _run(["view", *map(str, argv), *m], capsys)
+        assert rc == 2 and err.count("\n") == 1 and err.startswith(f"candidefit: error: {expected}"), err
+    assert _digests(tmp_path) == before
+    for _ in range(2):  # the default SOURCE.html: written, then replaced
+        assert _run(["view", str(src), *m], capsys)[0] == 0
+    assert sorted(_digests(tmp_path)) == sorted([*before, "einstein.html"])
+
+
 def _bad_result(tmp_path, shared_dir, model, edit) -> Path:
     doc, _ = einstein_face(shared_dir, model)
     edit(doc["faces"][0])

@@ -188,13 +188,15 @@ def fit(
     job = _PhotoJob(detection, detect, out_dir, not json_out, model=m, gltf=gltf, mesh_frame=mesh_frame,
                     openface=openface)
     inputs: list = images if images else [None]
+    sources = [p if p is not None else landmarks for p in inputs]
+    job.check_outputs(inputs, sources, landmarks)
     note_cold_kernels()
     fit_kw: dict = dict(landmarks=landmarks, scheme=scheme, options=options, image_size=image_size,
                         search=FaceSearch(all_faces, detection.min_score, max_pixels_limit(max_pixels)))
     if same_person:
         hold_shared_shape(job, images, fit_kw, m, text=not json_out)
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
-    job.run(inputs, [p if p is not None else landmarks for p in inputs], **fit_kw)
+    job.run(inputs, sources, **fit_kw)
     job.finish(json_out, "images")
 
 
@@ -266,6 +268,15 @@ class _PhotoJob(_Tally):
         self.no_face_hint = detection.no_face_hint()
         self.out_dir, self.text, self.write_kw = out_dir, text, write_kw
         self.fitted: list = []  # (source, ImageFit) of each photo done
+
+    def check_outputs(self, inputs: list, sources: list, landmarks: Path | None = None) -> None:
+        """Before any photo is fitted: refuse outputs that would replace an input or a file candidefit
+        did not write (:func:`candidefit.photo.outputs.check_photo_outputs`)."""
+        from candidefit.photo.outputs import check_photo_outputs, output_names
+
+        if self.out_dir is not None:
+            for path, (name, _) in zip(inputs, output_names([Path(p).stem for p in sources]), strict=True):
+                check_photo_outputs(self.out_dir, name, {"image": path, "landmarks": landmarks})
 
     def run(self, inputs: list, sources: list, **fit_kw) -> None:
         """Fit ``inputs`` (paths; None: the ``--image-size`` form), named ``sources`` in messages."""
@@ -526,8 +537,10 @@ def demo(
     m = load_model(model)
     check_output_dir(output)
     job = _PhotoJob(detection, True, output, False, model=m)
+    photos = [folder / n for n in names]
+    job.check_outputs(photos, photos)
     note_cold_kernels()
-    job.run([folder / n for n in names], [folder / n for n in names], options=options,
+    job.run(photos, photos, options=options,
             search=FaceSearch(min_score=detection.min_score, max_pixels=max_px))  # four photos, the default pick
     if json_out:
         _print_json({"output": str(output), **job.used, "images": job.entries})

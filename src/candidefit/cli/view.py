@@ -31,15 +31,16 @@ def view(
 
     from candidefit.model.lookup import load_model
     from candidefit.util.atomic import write_file
-    from candidefit.view.page import render_page
+    from candidefit.view.page import check_page_target, render_page
     from candidefit.view.scene import load_scene
     from candidefit.view.serve import PageServer
 
+    out = output if output is not None else source.with_suffix(".html")
+    check_page_target(out, {"source": source, "background": background})  # before anything is read
     m = load_model(model)
     scene = load_scene(source, m, face=face, background=background, image=image)
     for note in scene.notes:
         warning_line(f"{source}: {note}")
-    out = output if output is not None else source.with_suffix(".html")
     html = render_page(scene, m)
     server = PageServer(html, port) if serve else None  # before the page is written: a port in use leaves none
     with server or nullcontext():

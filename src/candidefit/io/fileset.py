@@ -6,7 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Literal
@@ -15,7 +15,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import _publishable, _unlink, cannot_write, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["FileSet"]
+__all__ = ["FileSet", "check_not_input"]
 
 # --------------------------------------------------------------------------- sets of files
 
@@ -43,16 +43,32 @@ def _sha256(path: Path) -> tuple[int, str]:
         return os.fstat(f.fileno()).st_size, hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def listed_files(manifest: str | Path) -> list[str]:
+def _listing(manifest: str | Path) -> list[str] | None:
     """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``);
-    nothing for a missing or unreadable manifest."""
+    None for a missing file or one that is not such a manifest."""
     try:
         files = json.loads(Path(manifest).read_text(encoding="utf-8"))["outputs"]["files"]
     except (OSError, ValueError, KeyError, TypeError):
-        return []
+        return None
     if not isinstance(files, list):
-        return []
+        return None
     return [f["name"] for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)]
+
+
+def listed_files(manifest: str | Path) -> list[str]:
+    """File names a JSON manifest written by :class:`FileSet` lists; nothing for a missing or
+    unreadable manifest."""
+    return _listing(manifest) or []
+
+
+def check_not_input(output: str | Path, inputs: Mapping[str, str | Path | None]) -> None:
+    """InputError (``param``: the input's parameter) when ``output`` is the same file as one of
+    ``inputs`` (parameter name -> path; None: not given): writing it would replace the input."""
+    for param, given in inputs.items():
+        with suppress(OSError):
+            if given is not None and os.path.samefile(output, given):
+                raise InputError(f"the output would replace the input {given}: write the output elsewhere",
+                                 output, param=param)
 
 
 class FileSet:
@@ -62,16 +78,45 @@ class FileSet:
     point), then the stale files of the previous manifest(s) (``previous`` too; only names
     ``owned(name)`` allows) are removed. A manifest's listed files therefore exist and are complete;
     a failed run leaves the previous set as it was. A context manager: what is not committed is
-    removed on leaving."""
+    removed on leaving.
+
+    A set never replaces one of ``inputs`` (parameter name -> path) nor a file candidefit did not
+    write (:meth:`check`): InputError, raised for the manifests when the set is made and for each
+    file when it is started."""
 
     def __init__(self, folder: str | Path, manifest: str, owned: Callable[[str], bool] | None = None,
-                 previous: Iterable[str] = ()):
+                 previous: Iterable[str] = (), inputs: Mapping[str, str | Path | None] | None = None):
         self.folder = Path(folder)
         self.manifest = manifest
         self.owned = owned or (lambda name: True)
         self.previous = tuple(previous)
+        self.inputs = dict(inputs or {})
         self._temps: dict[str, Path] = {}
         self.committed = False
+        for name in (manifest, *self.previous):
+            self.check(name)
+
+    def check(self, name: str) -> None:
+        """InputError when the file ``name`` exists and the set may not replace it: it is one of the
+        inputs, or not written by candidefit (a manifest that is none, a file no manifest of the set
+        lists)."""
+        path = self.folder / name
+        if not os.path.lexists(path):
+            return
+        check_not_input(path, self.inputs)
+        manifests = (self.manifest, *self.previous)
+        ours = (_listing(path) is not None if name in manifests
+                else any(name in listed_files(self.folder / m) for m in manifests))
+        if not ours:
+            raise InputError("not written by candidefit, and the output would replace it: remove it or write the "
+                             "output elsewhere", path)
+
+    def check_owned(self) -> None:
+        """:meth:`check` every file of the folder the set owns (before the work that writes them)."""
+        with suppress(OSError), os.scandir(self.folder) as entries:
+            for entry in entries:
+                if self.owned(entry.name):
+                    self.check(entry.name)
 
     def __enter__(self) -> FileSet:
         return self
@@ -84,6 +129,7 @@ class FileSet:
         """A new temporary file in the folder that the commit will rename to ``name``."""
         if name in self._temps or name == self.manifest or os.sep in name:
             raise ValueError(f"file set already has {name!r} (or it is the manifest)")
+        self.check(name)
         try:
             with signals_deferred():  # no signal between creating the file and recording it
                 self._temps[name] = temp_path(self.folder, Path(name).suffix)

@@ -20,8 +20,8 @@ from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
-           "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
+__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "check_photo_outputs", "output_name",
+           "output_names", "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -132,6 +132,17 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
 
 _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.openface\.csv)"
 
+def _photo_set(out_dir: Path, stem: str, inputs: dict[str, Any]) -> FileSet:
+    return FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES), inputs=inputs)
+
+
+def check_photo_outputs(out_dir: str | Path, stem: str, inputs: dict[str, Any]) -> None:
+    """Before a photo is fitted: InputError when its output set ``stem`` in ``out_dir`` would replace
+    one of ``inputs`` (parameter name -> path) or a file candidefit did not write
+    (:meth:`candidefit.io.fileset.FileSet.check`)."""
+    _photo_set(Path(out_dir), stem, inputs).check_owned()
+
+
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
 #: also holds outputs skips them as inputs (``evaluate real --images DIR``).
 OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
@@ -144,7 +155,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (with ``gltf``
     ``NAME_face{k}.morph.glb``, with ``openface`` ``NAME.openface.csv``: :func:`openface_text`) as
     one set, the JSON last (:class:`candidefit.io.fileset.FileSet`; on failure nothing of it is
-    left and the earlier set stays).
+    left and the earlier set stays). InputError, nothing written, when it would replace the photo
+    or a file candidefit did not write.
 
     ``name``: default the image's stem (``'landmarks'`` without one); ``model``: the overlay's
     triangles and the glTF model; ``meshes``: the types per face with a head pose, axes
@@ -161,7 +173,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
                                "meshes": [], "mesh_frame": mesh_frame}
-    with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
+    with _photo_set(out_dir, stem, {"image": fit.source}) as files:
         if overlay and fit.image is not None:
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
             outputs["overlay"] = write_set_file(files, f"{stem}_overlay.png", png)

@@ -485,7 +485,8 @@ class _TrackWriter:
         self.video, self.stem, self.model, self.track = video, stem, model, track
         self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
-                            previous=[f"{stem}_track.partial.json"])
+                            previous=[f"{stem}_track.partial.json"], inputs={"video": video})
+        self.fset.check_owned()  # before the first frame: no output replaces an input or a file not ours
         try:
             self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
                                               shown_as=out_dir / f"{stem}_overlay.mp4") if track.write_video

@@ -14,10 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.view.scene import Scene, ViewFrame
 
-__all__ = ["page_data", "render_page", "write_page", "sparse_columns", "MESH_COLOR", "DIGITS"]
+__all__ = ["page_data", "render_page", "write_page", "check_page_target", "sparse_columns", "MESH_COLOR", "DIGITS"]
 
 #: The mesh's line colour on the page (RGB); the browser test looks for it.
 MESH_COLOR = (0, 229, 255)
@@ -119,8 +120,31 @@ def render_page(scene: Scene, model: CandideModel) -> str:
     return re.sub(r"\{\{(\w+)\}\}", lambda m: values[m.group(1)], _asset("viewer.html"))
 
 
-def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
-    """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot)."""
+#: How a page :func:`render_page` wrote begins (after ``<!DOCTYPE html>``): the one file a page replaces.
+_PAGE_MARK = b'<meta name="generator" content="candidefit '
+
+
+def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) -> None:
+    """InputError when a page written to ``path`` would replace one of ``inputs`` (parameter name ->
+    path) or an existing file that is not an earlier page of candidefit."""
+    from candidefit.io.fileset import check_not_input
+
+    check_not_input(path, inputs)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1024)
+    except OSError:  # none there (a folder or an unreadable file: the write says why)
+        return
+    if _PAGE_MARK not in head:
+        raise InputError("not a page candidefit wrote, and the page would replace it: remove it or write the page "
+                         "elsewhere", path)
+
+
+def write_page(scene: Scene, model: CandideModel, path: str | Path,
+               inputs: dict[str, str | Path | None] | None = None) -> Path:
+    """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot,
+    or when it would replace one of ``inputs`` or a file that is no page: :func:`check_page_target`)."""
     from candidefit.util.atomic import write_file
 
+    check_page_target(path, inputs or {})
     return write_file(path, render_page(scene, model))
