@@ -367,6 +367,12 @@ def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_phot
     with pytest.raises(InputError, match=r"clip_track\.csv: not written by candidefit, and the output would"):
         track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
     assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_track.csv"]
+    (tmp_path / "clip_track.csv").unlink()
+    os.link(clip, tmp_path / "clip_overlay.mp4")  # the video itself at an output's name
+    with pytest.raises(InputError) as err:
+        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+    assert err.value.param == "video" and err.value.message.startswith(f"the output would replace the input {clip}:")
+    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_overlay.mp4"]
 
 
 # --------------------------------------------------------------------------- inputs
