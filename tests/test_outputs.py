@@ -95,6 +95,10 @@ def test_json_lists_its_files_and_stale_faces_are_removed(einstein_fit, model, t
                                             "einstein_face7.obj", "einstein_overlay.png"]
     assert sorted(check_set(tmp_path / "einstein.json")) == sorted(f["name"] for f in d["outputs"]["files"])
     assert d["outputs"]["name"] == "einstein" and len(d["outputs"]["files"]) == 3
+    from candidefit import __version__
+
+    assert next(iter(d)) == "candidefit_version" and d["candidefit_version"] == __version__  # what made it
+    assert json.loads((tmp_path / "einstein.json").read_text()) == d
 
 
 def test_a_failing_step_leaves_no_file_and_the_old_set(einstein_fit, model, tmp_path, monkeypatch):

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
@@ -161,7 +162,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     ``name``: default the image's stem (``'landmarks'`` without one); ``model``: the overlay's
     triangles and the glTF model; ``meshes``: the types per face with a head pose, axes
     ``mesh_frame`` (``'y-up'`` or ``'camera'``); ``extra``: keys added to the JSON. Returns the JSON
-    object written (``fit.to_dict()`` plus ``outputs``).
+    object written (``candidefit_version``, ``fit.to_dict()``, ``outputs``).
     """
     from candidefit.photo.imaging import encode_image
 
@@ -192,7 +193,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                 for ext in meshes:
                     r.export(files.temp(f"{base}.{ext}"), ext, frame=mesh_frame)
                     outputs["meshes"].append(str(out_dir / f"{base}.{ext}"))
-        d = {**fit.to_dict(), **(extra or {})}
+        d = {"candidefit_version": __version__, **fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()
         d["outputs"] = outputs
         files.commit(d)

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
@@ -551,7 +552,8 @@ class _TrackWriter:
                                  interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
-            doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
+            doc = {"candidefit_version": __version__, "video": stored_path(self.video), **(self.track.manifest or {}),
+                   **result.summary()}
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
