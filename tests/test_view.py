@@ -446,6 +446,29 @@ def test_a_track_shows_the_first_frame_of_the_video_its_manifest_names(tmp_path,
     np.testing.assert_allclose(_project(page_data(scene, model)["frames"][0]["P"], v), expected, atol=1e-3)
 
 
+def test_a_track_says_what_it_does_not_use_and_a_background_of_another_size(tmp_path, shared_dir, model, einstein,
+                                                                             model_path, capsys):
+    """A track with ``--face 2``: a warning (a track has one face); over a ``--background`` of another size
+    than the track's video: the fit's size-mismatch warning; its own video: no warning."""
+    cv2 = pytest.importorskip("cv2", reason="reading the video needs OpenCV")
+    from videos import write_video
+
+    photo = cv2.imread(str(shared_dir / "images" / "einstein.jpg"))[:, :816]  # Motion-JPEG: an even width
+    video = write_video([photo, photo], tmp_path / "clip.avi")
+    table = write_track(einstein[1], model, tmp_path, n=2)
+    (tmp_path / "clip_track.json").write_text(json.dumps({"video": video.name}), encoding="utf-8")
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), photo[:500, :400])
+    assert load_scene(table, model, face=2).notes == (
+        "face 2 asked for, but a track has one face per frame: the tracked face is shown",)
+    assert load_scene(table, model, background=video).notes == ()
+    rc, err = _run(["view", str(table), "--background", str(small), "-o", str(tmp_path / "p.html"), "--model",
+                    str(model_path)], capsys)
+    assert rc == 0 and err.splitlines() == [
+        f"candidefit: warning: {table}: the background is 400x500 pixels, the track's video 816x1024: the mesh does "
+        "not line up with it"]
+
+
 def _edit_rows(path: Path, edit) -> Path:
     """Rewrite the CSV at ``path`` with ``edit(rows)`` applied to its rows (header first)."""
     with path.open(newline="", encoding="utf-8") as fh:

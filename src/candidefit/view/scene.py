@@ -224,9 +224,10 @@ def _undetermined_of_row(row: Mapping[str, Any], model: CandideModel, ranges: np
     return tuple(ids[i] for i in undetermined(se, ranges))
 
 
-def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
+def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None, face: int = 0) -> Scene:
     """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
-    ``background`` (default the manifest's ``video``). InputError for another format, missing
+    ``background`` (default the manifest's ``video``; another size than that video's: a note). A
+    ``face`` other than 0 is a note (a track has one face). InputError for another format, missing
     columns (a table of another model) or no frame rows."""
     from candidefit.io.tables import read_track_table
 
@@ -236,6 +237,8 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if not rows:
         raise InputError("the track table has no frame rows", path)
     notes: list[str] = []
+    if face:
+        notes.append(f"face {face} asked for, but a track has one face per frame: the tracked face is shown")
     if broken:
         notes.append(f"{len(broken)} of {len(rows)} rows are ragged or hold values that are not numbers (the first: "
                      f"{'row' if path.suffix.lower() == '.parquet' else 'line'} {broken[0]}); shown as far as they "
@@ -250,7 +253,10 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     images = loaded if isinstance(loaded, FrameImages) else None
     bg = images.first if images is not None else loaded
     notes.extend(() if images is None else images.notes)
-    image_size = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    image_size = None if bg is None else _pixels(bg)
+    if strict and video is not None and bg is not None:  # another background than the track's video
+        own = _load_background(video, [], False)
+        notes.extend(_size_notes(bg, None if own is None else _pixels(own), "the track's video"))
     from candidefit.fit.uncertainty import typical_ranges
 
     ranges = typical_ranges(model)  # once per table, not per row
@@ -322,14 +328,26 @@ def _load_background(path: str | Path | None, notes: list[str], strict: bool,
         return None
 
 
+def _pixels(bg: Background) -> tuple[int, int]:
+    """The size (width, height) of the image ``bg`` was made from."""
+    return round(bg.width / bg.scale), round(bg.height / bg.scale)
+
+
+def _size_notes(bg: Background, size: tuple[int, int] | None, of: str) -> list[str]:
+    """The note when the background ``bg`` is not ``size`` pixels (the image of ``of``)."""
+    shown = _pixels(bg)
+    if size is None or max(abs(shown[0] - size[0]), abs(shown[1] - size[1])) <= 1 / bg.scale:
+        return []
+    return [f"the background is {shown[0]}x{shown[1]} pixels, {of} {size[0]}x{size[1]}: the mesh does not line up "
+            "with it"]
+
+
 def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
     bg = _load_background(background, notes, strict)
     size = scene.image_size
-    shown = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
-    if shown is not None and size is not None and max(abs(shown[0] - size[0]), abs(shown[1] - size[1])) > 1 / bg.scale:
-        notes.append(f"the background is {shown[0]}x{shown[1]} pixels, the fit's image {size[0]}x{size[1]}: "
-                     "the mesh does not line up with it")
-    size = size if size is not None else shown
+    if bg is not None:
+        notes.extend(_size_notes(bg, size, "the fit's image"))
+    size = size if size is not None or bg is None else _pixels(bg)
     return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
@@ -337,8 +355,8 @@ def _with_background(scene: Scene, background: str | Path | None, notes: list[st
 READERS: dict[str, Callable[..., Scene]] = {
     ".json": lambda path, model, face=0, background=None, image=0: read_result(path, model, face, background,
                                                                                image),
-    ".csv": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
-    ".parquet": lambda path, model, face=0, background=None, image=0: read_track(path, model, background),
+    ".csv": lambda path, model, face=0, background=None, image=0: read_track(path, model, background, face),
+    ".parquet": lambda path, model, face=0, background=None, image=0: read_track(path, model, background, face),
 }
 
 
