@@ -32,11 +32,12 @@ def view(
     from candidefit.model.lookup import load_model
     from candidefit.util.atomic import write_file
     from candidefit.view.page import check_page_target, render_page
-    from candidefit.view.scene import load_scene
+    from candidefit.view.scene import load_scene, scene_reader
     from candidefit.view.serve import PageServer
 
     out = output if output is not None else source.with_suffix(".html")
-    check_page_target(out, {"source": source, "background": background})  # before anything is read
+    scene_reader(source)  # a file view reads (its suffix), then a page that replaces no input and no other file
+    check_page_target(out, {"source": source, "background": background})
     m = load_model(model)
     scene = load_scene(source, m, face=face, background=background, image=image)
     for note in scene.notes:

@@ -22,8 +22,8 @@ from candidefit.photo.rows import se_columns
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
-__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background", "READERS",
-           "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "scene_reader",
+           "read_background", "READERS", "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
 #: Largest result JSON or track manifest read (bytes).
 MAX_INPUT_BYTES = 256 * 1024 * 1024
@@ -365,10 +365,15 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
     """The scene of a result JSON or a track table, by suffix (:data:`READERS`); ``face``, ``image``
     and ``background`` as for :func:`read_result` (a ``background`` given that cannot be read is an
     error, a missing default a note)."""
+    return scene_reader(path)(Path(path), model, face=face, background=background, image=image)
+
+
+def scene_reader(path: str | Path) -> Callable[..., Scene]:
+    """The reader of ``path`` by its suffix (:data:`READERS`); InputError for a folder or another suffix."""
     path = Path(path)
     reader = READERS.get(path.suffix.lower())
     if reader is None or path.is_dir():
         what = "a folder" if path.is_dir() else f"a {path.suffix or 'suffix-less'} file"
         raise InputError(f"cannot view {what}: give a result .json (candidefit fit -o) or a track .csv or "
                          ".parquet (candidefit track)", path)
-    return reader(path, model, face=face, background=background, image=image)
+    return reader
