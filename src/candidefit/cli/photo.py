@@ -271,12 +271,12 @@ class _PhotoJob(_Tally):
 
     def check_outputs(self, inputs: list, sources: list, landmarks: Path | None = None) -> None:
         """Before any photo is fitted: refuse outputs that would replace an input or a file candidefit
-        did not write (:func:`candidefit.photo.outputs.check_photo_outputs`)."""
-        from candidefit.photo.outputs import check_photo_outputs, output_names
+        did not write (:func:`candidefit.photo.outputs.photo_set`)."""
+        from candidefit.photo.outputs import output_names, photo_set
 
         if self.out_dir is not None:
             for path, (name, _) in zip(inputs, output_names([Path(p).stem for p in sources]), strict=True):
-                check_photo_outputs(self.out_dir, name, {"image": path, "landmarks": landmarks})
+                photo_set(self.out_dir, name, {"image": path, "landmarks": landmarks}).check_owned()
 
     def run(self, inputs: list, sources: list, **fit_kw) -> None:
         """Fit ``inputs`` (paths; None: the ``--image-size`` form), named ``sources`` in messages."""

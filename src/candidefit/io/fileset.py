@@ -43,7 +43,7 @@ def _sha256(path: Path) -> tuple[int, str]:
         return os.fstat(f.fileno()).st_size, hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def _listing(manifest: str | Path) -> list[str] | None:
+def listed_files(manifest: str | Path) -> list[str] | None:
     """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``);
     None for a missing file or one that is not such a manifest."""
     try:
@@ -53,12 +53,6 @@ def _listing(manifest: str | Path) -> list[str] | None:
     if not isinstance(files, list):
         return None
     return [f["name"] for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)]
-
-
-def listed_files(manifest: str | Path) -> list[str]:
-    """File names a JSON manifest written by :class:`FileSet` lists; nothing for a missing or
-    unreadable manifest."""
-    return _listing(manifest) or []
 
 
 def check_not_input(output: str | Path, inputs: Mapping[str, str | Path | None]) -> None:
@@ -105,8 +99,8 @@ class FileSet:
             return
         check_not_input(path, self.inputs)
         manifests = (self.manifest, *self.previous)
-        ours = (_listing(path) is not None if name in manifests
-                else any(name in listed_files(self.folder / m) for m in manifests))
+        ours = (listed_files(path) is not None if name in manifests
+                else any(name in (listed_files(self.folder / m) or ()) for m in manifests))
         if not ours:
             raise InputError("not written by candidefit, and the output would replace it: remove it or write the "
                              "output elsewhere", path)
@@ -167,7 +161,7 @@ class FileSet:
         new = set(self._temps)
         with _folder_lock(self.folder), signals_deferred():  # the wait for the lock stays interruptible
             old_manifests = [self.manifest, *self.previous]
-            stale = [n for m in old_manifests for n in listed_files(self.folder / m)
+            stale = [n for m in old_manifests for n in listed_files(self.folder / m) or ()
                      if n not in new and self.owned(n) and os.sep not in n]
             backups = self._swap_in()
             self._temps = {}

@@ -21,7 +21,7 @@ from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "check_photo_outputs", "output_name",
+__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "photo_set", "output_name",
            "output_names", "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES"]
 
 
@@ -133,15 +133,10 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None, image: np.nd
 
 _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.openface\.csv)"
 
-def _photo_set(out_dir: Path, stem: str, inputs: dict[str, Any]) -> FileSet:
+def photo_set(out_dir: str | Path, stem: str, inputs: dict[str, Any]) -> FileSet:
+    """The output set ``stem`` of a photo in ``out_dir`` that must not replace ``inputs`` (parameter name ->
+    path); its ``check_owned()`` refuses, before the photo is fitted, what it must not replace."""
     return FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES), inputs=inputs)
-
-
-def check_photo_outputs(out_dir: str | Path, stem: str, inputs: dict[str, Any]) -> None:
-    """Before a photo is fitted: InputError when its output set ``stem`` in ``out_dir`` would replace
-    one of ``inputs`` (parameter name -> path) or a file candidefit did not write
-    (:meth:`candidefit.io.fileset.FileSet.check`)."""
-    _photo_set(Path(out_dir), stem, inputs).check_owned()
 
 
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
@@ -166,15 +161,11 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     """
     from candidefit.photo.imaging import encode_image
 
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"cannot create output folder: {exc.strerror or exc}", out_dir) from None
+    out_dir = check_output_dir(out_dir)
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
                                "meshes": [], "mesh_frame": mesh_frame}
-    with _photo_set(out_dir, stem, {"image": fit.source}) as files:
+    with photo_set(out_dir, stem, {"image": fit.source}) as files:
         if overlay and fit.image is not None:
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
             outputs["overlay"] = write_set_file(files, f"{stem}_overlay.png", png)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import base64
 import json
 import re
+from contextlib import suppress
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -130,21 +131,16 @@ def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) ->
     from candidefit.io.fileset import check_not_input
 
     check_not_input(path, inputs)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(1024)
-    except OSError:  # none there (a folder or an unreadable file: the write says why)
-        return
-    if _PAGE_MARK not in head:
-        raise InputError("not a page candidefit wrote, and the page would replace it: remove it or write the page "
-                         "elsewhere", path)
+    with suppress(OSError), open(path, "rb") as f:  # none there (a folder, unreadable: the write says why)
+        if _PAGE_MARK not in f.read(1024):
+            raise InputError("not a page candidefit wrote, and the page would replace it: remove it or write the "
+                             "page elsewhere", path)
 
 
-def write_page(scene: Scene, model: CandideModel, path: str | Path,
-               inputs: dict[str, str | Path | None] | None = None) -> Path:
+def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
     """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot,
-    or when it would replace one of ``inputs`` or a file that is no page: :func:`check_page_target`)."""
+    or when a file there is no page: :func:`check_page_target`)."""
     from candidefit.util.atomic import write_file
 
-    check_page_target(path, inputs or {})
+    check_page_target(path, {})
     return write_file(path, render_page(scene, model))
