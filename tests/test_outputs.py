@@ -360,6 +360,11 @@ def test_fit_refuses_before_fitting_to_replace_its_input_or_a_users_file(shared_
         assert r.status == 0, r.stderr
         assert sorted(check_set(work / "einstein.json")) == [
             "einstein_face0.obj", "einstein_face0.ply", "einstein_overlay.png"]
+    before = _contents(work)  # an output of one photo is another photo of the run
+    r = run_cli(["fit", "einstein.jpg", "einstein_overlay.png"], tmp_path, cwd=work)
+    assert r.status == 2 and r.stderr == ("candidefit: error: einstein_overlay.png: the output would replace the input "
+                                          "einstein_overlay.png: write the output elsewhere\n")
+    assert _contents(work) == before
 
 
 def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_photo, model, tmp_path):
