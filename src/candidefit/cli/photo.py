@@ -275,8 +275,9 @@ class _PhotoJob(_Tally):
         from candidefit.photo.outputs import output_names, photo_set
 
         given = {**{f"inputs[{k}]": p for k, p in enumerate(inputs)}, "landmarks": landmarks}  # every photo's
-        for name, _ in output_names([Path(p).stem for p in sources]) if self.out_dir is not None else ():
-            photo_set(self.out_dir, name, given).check_owned()
+        for name, _ in output_names([Path(p).stem for p in sources]):
+            if self.out_dir is not None:
+                photo_set(self.out_dir, name, given).check_owned()
 
     def run(self, inputs: list, sources: list, **fit_kw) -> None:
         """Fit ``inputs`` (paths; None: the ``--image-size`` form), named ``sources`` in messages."""

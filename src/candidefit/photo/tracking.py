@@ -162,13 +162,14 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
-        (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
+        """JSON-able summary: ``candidefit_version``, fingerprint, options, frame counts, ``complete``,
+        ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
+        ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
+        :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({"model_fingerprint": self.model_fingerprint,
+        return to_jsonable({"candidefit_version": __version__, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
@@ -552,8 +553,7 @@ class _TrackWriter:
                                  interrupted=interrupted, **extra)
             from candidefit.util.paths import stored_path
 
-            doc = {"candidefit_version": __version__, "video": stored_path(self.video), **(self.track.manifest or {}),
-                   **result.summary()}
+            doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
