@@ -367,23 +367,6 @@ def test_fit_refuses_before_fitting_to_replace_its_input_or_a_users_file(shared_
     assert _contents(work) == before
 
 
-def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_photo, model, tmp_path):
-    from candidefit.photo.tracking import track_video
-
-    clip = _clip(tmp_path / "clip.avi", small_photo, 3)
-    (tmp_path / "clip_track.csv").write_text("frame,mine\n")
-    calls: list = []
-    with pytest.raises(InputError, match=r"clip_track\.csv: not written by candidefit, and the output would"):
-        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
-    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_track.csv"]
-    (tmp_path / "clip_track.csv").unlink()
-    os.link(clip, tmp_path / "clip_overlay.mp4")  # the video itself at an output's name
-    with pytest.raises(InputError) as err:
-        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
-    assert err.value.param == "video" and err.value.message.startswith(f"the output would replace the input {clip}:")
-    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_overlay.mp4"]
-
-
 # --------------------------------------------------------------------------- inputs
 
 
@@ -589,3 +572,21 @@ def test_track_interrupted_while_finishing_keeps_a_partial_table(small_photo, mo
     assert sorted(check_set(out / "clip_track.partial.json")) == sorted(
         ["clip_track.partial.csv"] + ["clip_track.partial.parquet"] * _has_pyarrow())
     assert not (out / "clip_track.json").exists() and not temp_files(out)
+
+
+def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_photo, model, tmp_path):
+    """In this process (after the forked runs: a child forked after OpenCV read a video can hang)."""
+    from candidefit.photo.tracking import track_video
+
+    clip = _clip(tmp_path / "clip.avi", small_photo, 3)
+    (tmp_path / "clip_track.csv").write_text("frame,mine\n")
+    calls: list = []
+    with pytest.raises(InputError, match=r"clip_track\.csv: not written by candidefit, and the output would"):
+        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_track.csv"]
+    (tmp_path / "clip_track.csv").unlink()
+    os.link(clip, tmp_path / "clip_overlay.mp4")  # the video itself at an output's name
+    with pytest.raises(InputError) as err:
+        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+    assert err.value.param == "video" and err.value.message.startswith(f"the output would replace the input {clip}:")
+    assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_overlay.mp4"]
