@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
@@ -20,8 +21,8 @@ from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "output_name", "output_names",
-           "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES", "is_output_image"]
+__all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir", "photo_set", "output_name",
+           "output_names", "write_set_file", "MAX_NAME_BYTES", "OUTPUT_IMAGE_SUFFIXES", "is_output_image"]
 
 
 def check_output_dir(path: str | Path) -> Path:
@@ -130,6 +131,12 @@ def overlay_image(fit: ImageFit, model: CandideModel | None = None) -> np.ndarra
 
 _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.openface\.csv)"
 
+def photo_set(out_dir: str | Path, stem: str, inputs: dict[str, Any]) -> FileSet:
+    """The output set ``stem`` of a photo in ``out_dir`` that must not replace ``inputs`` (parameter name ->
+    path); its ``check_owned()`` refuses, before the photo is fitted, what it must not replace."""
+    return FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES), inputs=inputs)
+
+
 #: The ends of the image files candidefit writes (``NAME_overlay.png``): a folder of photos that
 #: also holds outputs skips them as inputs (``evaluate real --images DIR``).
 OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
@@ -152,24 +159,21 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     """Write ``NAME.json``, ``NAME_overlay.png``, ``NAME_face{k}.obj`` / ``.ply`` (with ``gltf``
     ``NAME_face{k}.morph.glb``, with ``openface`` ``NAME.openface.csv``: :func:`openface_text`) as
     one set, the JSON last (:class:`candidefit.io.fileset.FileSet`; on failure nothing of it is
-    left and the earlier set stays).
+    left and the earlier set stays). InputError, nothing written, when it would replace the photo
+    or a file candidefit did not write.
 
     ``name``: default the image's stem (``'landmarks'`` without one); ``model``: the overlay's
     triangles and the glTF model; ``meshes``: the types per face with a head pose, axes
     ``mesh_frame`` (``'y-up'`` or ``'camera'``); ``extra``: keys added to the JSON. Returns the JSON
-    object written (``fit.to_dict()`` plus ``outputs``).
+    object written (``candidefit_version``, ``fit.to_dict()``, ``outputs``).
     """
     from candidefit.photo.imaging import encode_image
 
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"cannot create output folder: {exc.strerror or exc}", out_dir) from None
+    out_dir = check_output_dir(out_dir)
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
                                "meshes": [], "mesh_frame": mesh_frame}
-    with FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES)) as files:
+    with photo_set(out_dir, stem, {"image": fit.source}) as files:
         if overlay and fit.image is not None:
             png = encode_image(overlay_image(fit, model), ".png", out_dir / f"{stem}_overlay.png")
             outputs["overlay"] = write_set_file(files, f"{stem}_overlay.png", png)
@@ -188,7 +192,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                 for ext in meshes:
                     r.export(files.temp(f"{base}.{ext}"), ext, frame=mesh_frame)
                     outputs["meshes"].append(str(out_dir / f"{base}.{ext}"))
-        d = {**fit.to_dict(), **(extra or {})}
+        d = {"candidefit_version": __version__, **fit.to_dict(), **(extra or {})}
         outputs["files"] = files.listing()
         d["outputs"] = outputs
         files.commit(d)

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
@@ -152,13 +153,14 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
-        shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
-        (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
+        """JSON-able summary: ``candidefit_version``, fingerprint, options, frame counts, ``complete``,
+        ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
+        ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
+        :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({"model_fingerprint": self.model_fingerprint,
+        return to_jsonable({"candidefit_version": __version__, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
@@ -491,7 +493,8 @@ class _TrackWriter:
         self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
-                            previous=[f"{stem}_track.partial.json"])
+                            previous=[f"{stem}_track.partial.json"], inputs={"video": video})
+        self.fset.check_owned()  # before the first frame: no output replaces an input or a file not ours
         try:
             self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
                                               shown_as=out_dir / f"{stem}_overlay.mp4") if track.write_video

@@ -23,8 +23,8 @@ from candidefit.photo.rows import se_columns
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
-__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "read_background",
-           "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
+__all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "check_viewable",
+           "read_background", "MAX_INPUT_BYTES", "MAX_BACKGROUND_SIDE", "VIDEO_SUFFIXES"]
 
 #: Largest result JSON or track manifest read (bytes).
 MAX_INPUT_BYTES = 256 * 1024 * 1024
@@ -225,9 +225,10 @@ def _undetermined_of_row(row: Mapping[str, Any], model: CandideModel, ranges: np
     return tuple(ids[i] for i in undetermined(se, ranges))
 
 
-def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None) -> Scene:
+def read_track(path: str | Path, model: CandideModel, background: str | Path | None = None, face: int = 0) -> Scene:
     """The scene of a ``track`` table (CSV, or Parquet with pyarrow), one frame per row, over
-    ``background`` (default the manifest's ``video``). InputError for another format, missing
+    ``background`` (default the manifest's ``video``; another size than that video's: a note). A
+    ``face`` other than 0 is a note (a track has one face). InputError for another format, missing
     columns (a table of another model) or no frame rows."""
     from candidefit.io.tables import read_track_table
 
@@ -237,6 +238,8 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if not rows:
         raise InputError("the track table has no frame rows", path)
     notes: list[str] = []
+    if face:
+        notes.append(f"face {face} asked for, but a track has one face per frame: the tracked face is shown")
     if broken:
         notes.append(f"{len(broken)} of {len(rows)} rows are ragged or hold values that are not numbers (the first: "
                      f"{'row' if path.suffix.lower() == '.parquet' else 'line'} {broken[0]}); shown as far as they "
@@ -256,7 +259,10 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     images = loaded if isinstance(loaded, FrameImages) else None
     bg = images.first if images is not None else loaded
     notes.extend(() if images is None else images.notes)
-    image_size = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
+    image_size = None if bg is None else _pixels(bg)
+    if strict and video is not None and bg is not None:  # another background than the track's video
+        own = _load_background(video, [], False)
+        notes.extend(_size_notes(bg, None if own is None else _pixels(own), "the track's video"))
     from candidefit.fit.uncertainty import typical_ranges
 
     ranges = typical_ranges(model)  # once per table, not per row
@@ -318,14 +324,26 @@ def _load_background(path: str | Path | None, notes: list[str], strict: bool,
         return None
 
 
+def _pixels(bg: Background) -> tuple[int, int]:
+    """The size (width, height) of the image ``bg`` was made from."""
+    return round(bg.width / bg.scale), round(bg.height / bg.scale)
+
+
+def _size_notes(bg: Background, size: tuple[int, int] | None, of: str) -> list[str]:
+    """The note when the background ``bg`` is not ``size`` pixels (the image of ``of``)."""
+    shown = _pixels(bg)
+    if size is None or max(abs(shown[0] - size[0]), abs(shown[1] - size[1])) <= 1 / bg.scale:
+        return []
+    return [f"the background is {shown[0]}x{shown[1]} pixels, {of} {size[0]}x{size[1]}: the mesh does not line up "
+            "with it"]
+
+
 def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
     bg = _load_background(background, notes, strict)
     size = scene.image_size
-    shown = None if bg is None else (round(bg.width / bg.scale), round(bg.height / bg.scale))
-    if shown is not None and size is not None and max(abs(shown[0] - size[0]), abs(shown[1] - size[1])) > 1 / bg.scale:
-        notes.append(f"the background is {shown[0]}x{shown[1]} pixels, the fit's image {size[0]}x{size[1]}: "
-                     "the mesh does not line up with it")
-    size = size if size is not None else shown
+    if bg is not None:
+        notes.extend(_size_notes(bg, size, "the fit's image"))
+    size = size if size is not None or bg is None else _pixels(bg)
     return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
@@ -334,12 +352,18 @@ def load_scene(path: str | Path, model: CandideModel, face: int = 0,
     """The scene of a result ``.json`` (:func:`read_result`) or a track ``.csv``/``.parquet``
     (:func:`read_track`); ``face``, ``image`` and ``background`` as for :func:`read_result` (a
     ``background`` given that cannot be read is an error, a missing default a note)."""
+    path = check_viewable(path)
+    if path.suffix.lower() == ".json":
+        return read_result(path, model, face, background, image)
+    return read_track(path, model, background, face)
+
+
+def check_viewable(path: str | Path) -> Path:
+    """``path`` if it is a file :func:`load_scene` reads (by its suffix); InputError for a folder or another suffix."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".json", ".csv", ".parquet") or path.is_dir():
         what = "a folder" if path.is_dir() else f"a {path.suffix or 'suffix-less'} file"
         raise InputError(f"cannot view {what}: give a result .json (candidefit fit -o) or a track .csv or "
                          ".parquet (candidefit track)", path)
-    if suffix == ".json":
-        return read_result(path, model, face, background, image)
-    return read_track(path, model, background)
+    return path
