@@ -35,8 +35,8 @@ def view(
     from candidefit.view.scene import check_viewable, load_scene
     from candidefit.view.serve import PageServer
 
-    out = output if output is not None else source.with_suffix(".html")
     check_viewable(source)  # a file view reads (its suffix), then a page that replaces no input and no other file
+    out = output if output is not None else source.with_suffix(".html")
     check_page_target(out, {"source": source, "background": background})
     m = load_model(model)
     scene = load_scene(source, m, face=face, background=background, image=image)
