@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 from pathlib import Path
 
@@ -330,6 +331,10 @@ def test_track_holds_a_given_shape_from_the_first_frame(clip, model, tmp_path):
     res = track_video(clip, DlibDetector(upsample=0), tmp_path, model=model,
                       track=TrackOptions(max_frames=3, write_video=False, identity=shape))
     assert all(r["shape_fixed"] for r in res.rows) and np.array_equal(res.shape, shape)
+    doc = json.loads(Path(res.files["json"]).read_text())  # the imposed shape leaves its trace (formats.md)
+    assert (doc["detector"], doc["scheme"], doc["detect_scale"], doc["settle_frames"]) == ("dlib", "ibug68", "auto",
+                                                                                             None)
+    assert doc["identity"] == dict(zip(model.shape_unit_names, shape.tolist(), strict=True))
     for bad in ("median", [1, 2], [np.nan] * 14):  # refused before the output folder is made
         with pytest.raises(InputError, match="identity must be 'joint', 'auto' or 14 finite shape parameters"):
             track_video(clip, DlibDetector(upsample=0), tmp_path / "new", model=model,

@@ -301,6 +301,9 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     assert s["smooth"] == manifest["smooth"] == 0.5  # recorded like detect_every
     # the summary's keys are the manifest's (docs/formats.md): outputs, not files
     assert s["outputs"] == res.files and "files" not in s and set(s) | {"video"} == set(manifest)
+    # the library records how it tracked (not only the CLI): a detector without a name by its class
+    assert {k: manifest[k] for k in ("detector", "scheme", "detect_scale", "identity", "settle_frames")} == \
+        {"detector": "FixedDetector", "scheme": "ibug68", "detect_scale": None, "identity": None, "settle_frames": 1}
     assert (s["frames_warm_started"], s["warm_start_rejected"], s["warm_start_rejected_frames"]) == (2, 1, [3])
     assert s["options"] == FitOptions().validated().to_dict()  # how the frames were fitted
     assert json.loads(Path(res.files["json"]).read_text())["options"] == s["options"]
@@ -663,7 +666,7 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     message = f"{clip}: the shape was never fixed: 3 frames with a face, 20 needed; each frame kept its own shape"
     assert r.stderr.splitlines() == [f"candidefit: warning: {message}"]
     doc = json.loads((tmp_path / "o" / "c_track.json").read_text())
-    assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("frames:20", 20,
+    assert (doc["identity"], doc["settle_frames"], doc["detect_scale"], doc["detect_every"]) == ("joint", 20,
                                                                                                  "auto", 4)
     assert doc["smooth"] is None  # no --smooth
     assert doc["shape"] is None and doc["warnings"] == [message]

@@ -359,11 +359,9 @@ def track(
     m = load_model(model)
     held, settles = parse_identity(identity, settle_frames, share_shape, m)
     check_output_dir(output)
-    used = {**detection.used(), "detect_scale": detection.detect_scale, "identity": identity,
-            "settle_frames": settles}  # recorded in every entry and manifest
     how = TrackOptions(settles or settle_frames, share_shape, warm_start, smooth, detect_every, detection.min_score,
                        max_frames, video_out, columns, openface, gltf, identity=held)
-    job = _TrackJob(lambda: detection.detector(tracking=True), used, source, json_out, model=m, options=options,
+    job = _TrackJob(lambda: detection.detector(tracking=True), source, json_out, model=m, options=options,
                     track=how, output=output, progress=progress and not json_out and source is None)
     note_cold_kernels()
     try:
@@ -393,17 +391,17 @@ class _TrackJob(_Tally):
     """``track``'s work on one video after another (a fresh tracker for each): track it, report
     its warnings and files, or its error on one line, and go on."""
 
-    def __init__(self, new_detector: Callable[[], object], used: dict, source: str | None, json_out: bool, *,
+    def __init__(self, new_detector: Callable[[], object], source: str | None, json_out: bool, *,
                  model, options, track, output: Path, progress: bool) -> None:
         super().__init__()
-        self.new_detector, self.used, self.source, self.json_out = new_detector, used, source, json_out
+        self.new_detector, self.source, self.json_out = new_detector, source, json_out
         self.model, self.options, self.track, self.output, self.progress = model, options, track, output, progress
         self.detector = new_detector()  # bad settings: exit 2, before any video is opened
 
     def run(self, video: Path, name: str, note: str | None) -> None:
         from candidefit.photo.live import source_record
 
-        entry: dict = {"video": stored_path(video) if self.source is None else source_record(self.source), **self.used}
+        entry: dict = {"video": stored_path(video) if self.source is None else source_record(self.source)}
         try:
             if note is not None:
                 warning_line(f"{video}: {note}")
@@ -437,7 +435,7 @@ class _TrackJob(_Tally):
 
         with ProgressBar("tracking", "frames", decimals=2) as bar:
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
-                               track=replace(self.track, name=name, manifest=dict(entry)),  # video, used, notes
+                               track=replace(self.track, name=name, manifest=dict(entry)),  # video, notes
                                progress=bar if self.progress else None, on_frame=self._on_frame(),
                                frames=None if self.source is None else open_source(self.source))
 

@@ -320,6 +320,8 @@ class DlibDetector:
     takes about a second: build one detector and reuse it.
     """
 
+    name = "dlib"  # as make_detector calls it
+
     def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0,
                  detect_scale: str | float = "auto"):
         upsample, detect_scale = dlib_settings(upsample, detect_scale)

@@ -53,6 +53,8 @@ class MediaPipeDetector:
     missed. :meth:`close` it (or use it as a context manager) when done.
     """
 
+    name = "mediapipe"  # as make_detector calls it
+
     def __init__(self, tracking: bool = False, max_faces: int = 4, refine_landmarks: bool = True,
                  min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
                  crop_fallback: bool = True):

@@ -117,7 +117,7 @@ class TrackResult:
     was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
     (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
     ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
-    the model's fingerprint and the fit ``options``."""
+    the model's fingerprint, the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
     columns: list
@@ -135,6 +135,7 @@ class TrackResult:
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
     openface_columns: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -161,13 +162,13 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
+        """JSON-able summary: the ``settings``, fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
         shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
         (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({"model_fingerprint": self.model_fingerprint,
+        return to_jsonable({**self.settings, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
@@ -259,7 +260,8 @@ def track_video(
         loop.warn_unsettled(interrupted, video)
         extra = {"redetected": loop.redetected, "timing": loop.stages, "detect_every": policy.every,
                  "smooth": track.smooth, "model_fingerprint": model.fingerprint, "options": opts,
-                 "openface_table": loop.openface, "openface_columns": loop.openface_columns}
+                 "openface_table": loop.openface, "openface_columns": loop.openface_columns,
+                 "settings": loop.settings()}
         return out.commit(loop, wlist, interrupted, extra)
 
 
@@ -328,6 +330,7 @@ class _FrameLoop:
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
         self.fixed_shape = self.given
         self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
+        self.scheme: str | None = None  # the first face's landmark scheme
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
         self.fitters = Fitters(model, experiment)  # one precomputed setup for all frames
@@ -347,6 +350,7 @@ class _FrameLoop:
             self.rejected.append((index, reason))
         animation = None
         if face is not None:
+            self.scheme = self.scheme or face.scheme
             self.guard.record(face)
             if self.fixed_shape is None:
                 self.shapes.append(face.result.parameters.s.copy())
@@ -361,6 +365,17 @@ class _FrameLoop:
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
         return face, animation
+
+    def settings(self) -> dict[str, Any]:
+        """What ``NAME_track.json`` records of how the video was tracked: the ``detector`` (its
+        ``name``, else its class), the landmark ``scheme``, its ``detect_scale`` (None: it has none),
+        the ``identity`` (None: the median; ``"joint"``, ``"auto"``, or the given shape by unit name)
+        and the ``settle_frames`` (None: no shape pooled)."""
+        given = None if self.given is None else dict(zip(self.model.shape_unit_names, self.given.tolist(), strict=True))
+        return {"detector": getattr(self.detector, "name", type(self.detector).__name__), "scheme": self.scheme,
+                "detect_scale": getattr(self.detector, "detect_scale", None),
+                "identity": self.identity if given is None else given,
+                "settle_frames": self.settle_frames if given is None else None}
 
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
