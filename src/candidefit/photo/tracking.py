@@ -162,7 +162,7 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: the ``settings``, fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
+        """JSON-able summary: ``settings``, fingerprint, options, frame counts, ``complete``, ``interrupted_by``, the
         shared ``shape`` by unit name, ``timing`` (seconds and frames per second), ``outputs`` (:attr:`files`), warnings
         (``frame_warnings``: the frames by sanity-check code, :func:`candidefit.photo.rows.frame_warnings`).
         """
