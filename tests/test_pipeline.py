@@ -274,3 +274,23 @@ def test_track_video_corrupt_writes_nothing(tmp_path, detector, model):
     with pytest.raises(InputError, match="bad.mp4"):
         track_video(bad, detector, tmp_path / "out", model=model)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_detector_given_by_name_is_refused_naming_make_detector(tmp_path):
+    """``fit_image(path, 'dlib')``, ``track_video(v, 'dlib', out)``, ``fit_each([...], 'dlib')``:
+    one InputError naming ``make_detector('dlib')`` (param detector), not an AttributeError, and no
+    output folder made."""
+    from candidefit.photo.each import fit_each
+
+    message = ("detector must be a detector object such as make_detector('dlib') of candidefit.photo.detectors (a "
+               "detect(image) method), got 'dlib'")
+    calls = [lambda: fit_image(tmp_path / "a.jpg", "dlib"),
+             lambda: track_video(tmp_path / "v.mp4", "dlib", tmp_path / "out"),
+             lambda: next(fit_each([tmp_path / "a.jpg", tmp_path / "b.jpg"], "dlib"))]
+    for call in calls:
+        with pytest.raises(InputError) as err:
+            call()
+        assert err.value.message == message and err.value.param == "detector"
+    with pytest.raises(InputError, match=r"such as make_detector\('dlib'\) .*got 3$"):
+        fit_image(tmp_path / "a.jpg", 3)
+    assert not (tmp_path / "out").exists()

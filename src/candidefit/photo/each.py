@@ -14,7 +14,8 @@ def fit_each(inputs: Sequence, detector=None, then: Callable[[int, Any], Any] | 
     """Fit each input in turn with :func:`~candidefit.photo.pipeline.fit_image` (``fit_kwargs``: its
     keywords; one model's Fitters shared by all) and yield ``(input, outcome)``: the :class:`ImageFit`,
     or ``then(k, fit)`` when given (``k``: the input's index), or the exception that stopped this
-    input (the others still go on; an interruption is not caught).
+    input (the others still go on; an interruption is not caught). InputError for a ``detector``
+    that is not one (a name: ``make_detector(name)``).
 
     >>> [(path, type(outcome).__name__) for path, outcome in fit_each(["missing.jpg"])]
     [('missing.jpg', 'InputError')]
@@ -23,8 +24,9 @@ def fit_each(inputs: Sequence, detector=None, then: Callable[[int, Any], Any] | 
 
     from candidefit.fit.fitter import Fitters
     from candidefit.model.lookup import load_model
-    from candidefit.photo.pipeline import FrameStart, fit_image
+    from candidefit.photo.pipeline import FrameStart, checked_detector, fit_image
 
+    checked_detector(detector)  # a wrong one is every input's error: raised once, at the first input
     model = fit_kwargs.pop("model", None) or load_model()
     start = fit_kwargs.pop("start", None) or FrameStart()
     start = replace(start, fitters=start.fitters or Fitters(model))

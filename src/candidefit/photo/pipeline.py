@@ -146,6 +146,16 @@ def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
     return lm, sch, time.perf_counter() - t
 
 
+def checked_detector(detector):
+    """``detector`` if None or an object with a ``detect(image)`` method; else InputError (a name
+    such as ``'dlib'`` is not a detector: build it once with ``make_detector``)."""
+    if detector is None or callable(getattr(detector, "detect", None)):
+        return detector
+    call = f"make_detector({detector!r})" if isinstance(detector, str) else "make_detector('dlib')"
+    raise InputError(f"detector must be a detector object such as {call} of candidefit.photo.detectors (a "
+                     f"detect(image) method), got {detector!r}", param="detector")
+
+
 def _detected_faces(img, detector, model: CandideModel, timing: dict, search: FaceSearch,
                     start: FrameStart) -> tuple[list, int]:
     """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps (for
@@ -223,9 +233,10 @@ def fit_image(
     ``image_size`` ``(width, height)``; ``detector`` is needed unless ``landmarks`` (one face in
     ``scheme`` order: a file or an array) are given; ``fit_kwargs`` (``method=``, ...) override
     ``options``. ``faces`` is empty when no face was found. InputError for an unreadable image, bad
-    landmarks or options, or neither detector nor landmarks.
+    landmarks or options, a detector that is not one, or neither detector nor landmarks.
     """
     t0 = time.perf_counter()
+    checked_detector(detector)
     model = given_model(model)
     opts = merge_options(options, fit_kwargs)
     search = search if search is not None else FaceSearch()

@@ -27,7 +27,7 @@ from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, box_iou
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
-from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
+from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
 from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
@@ -236,7 +236,8 @@ def track_video(
     for name, (hook, call) in hooks.items():
         if hook is not None and not callable(hook):
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
-    identity = _check_identity(track.identity, model)  # before the output folder is made
+    checked_detector(detector)  # before the output folder is made
+    identity = _check_identity(track.identity, model)
     policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
     if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
         policy = RedetectionPolicy(1)
