@@ -310,6 +310,26 @@ def test_track_video_counts_and_marks_rejected_warm_starts(annotated_face, model
     assert any("warm start rejected on 1 of 5 frames (fit error)" in w for w in res.warnings)
 
 
+@pytest.mark.parametrize("identity, settle, why", [
+    (None, 5, ""), ("auto", 2, " (auto: 2 keyframes among the first 6)")])
+def test_a_shape_never_fixed_is_a_warning_in_the_manifest(annotated_face, model, tmp_path, identity, settle, why):
+    """Fewer frames with a face than the shape pools (the median's ``settle_frames``; ``auto``'s
+    3 x ``settle_frames``, docs/guide.md): the shape stays null and one warning says so, also
+    for the default median; none once the shape is fixed."""
+    pytest.importorskip("cv2")
+    clip = write_video([np.zeros((1024, 1280, 3), np.uint8) + k for k in range(4)], tmp_path / "clip.avi")
+    res = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "out", model=model,
+                      track=TrackOptions(write_video=False, settle_frames=settle, identity=identity))
+    needed = 3 * settle if why else settle
+    message = (f"{clip}: the shape was never fixed: 4 frames with a face, {needed} needed{why}; each frame kept its "
+               "own shape")
+    doc = json.loads(Path(res.files["json"]).read_text())
+    assert res.shape is None and doc["shape"] is None and res.warnings == doc["warnings"] == [message]
+    res = track_video(clip, FixedDetector(annotated_face.landmarks), tmp_path / "fixed", model=model,
+                      track=TrackOptions(write_video=False, settle_frames=4))
+    assert res.shape is not None and res.warnings == []
+
+
 def test_progress_callback_counts_every_frame_without_rich(annotated_face, model, tmp_path, monkeypatch):
     """``track_video(progress=...)``: called with 0 first, then once per frame, the counts
     monotone and ending at the frame count (or at ``max_frames``), the total the expected
@@ -578,6 +598,7 @@ def test_dlib_jump_is_redetected_and_tracks_like_per_frame_detection(shared_dir,
     assert [r["detected"] for r in res.rows] == [1] + [0] * 5 + [1] + [0] * 5
     assert res.redetected == [(6, "box content changed")]
     assert res.warnings == every1.warnings == [  # a jump of 0.8 face widths: no overlap, maybe another person
+        f"{clip}: the shape was never fixed: 6 frames with a face, 10 needed; each frame kept its own shape",
         "the tracked face was lost on frame 6: no face detected there overlaps its box, so another face is "
         "tracked from there, its shape settled anew"]
     assert res.n_found == every1.n_found == 12
@@ -756,7 +777,8 @@ def test_dlib_face_beside_its_growing_mirror_stays_tracked(shared_dir, model, tm
     assert select_faces(det.detect(frames[0]))[0].box[0] < w and select_faces(det.detect(frames[-1]))[0].box[0] > w
     res = track_video(write_video(frames, tmp_path / "mirror.avi"), det, tmp_path / "out", model=model,
                       track=TrackOptions(write_video=False, detect_every=2))
-    assert res.n_found == 8 and res.warnings == []
+    assert res.n_found == 8 and res.warnings == [f"{tmp_path / 'mirror.avi'}: the shape was never fixed: 8 frames "
+                                                 "with a face, 10 needed; each frame kept its own shape"]
     assert all(r["box_x1"] < w for r in res.rows), [r["box_x0"] for r in res.rows]
     assert res.summary()["frames_detected"] >= 4
 

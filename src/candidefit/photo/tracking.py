@@ -392,12 +392,13 @@ class _FrameLoop:
         return self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
 
     def warn_unsettled(self, interrupted: int | None, video: Path) -> None:
-        """A warning when a run asked for a joint shape (``identity`` "joint" or "auto") went to its end
-        without fixing it (too few frames with a face)."""
+        """A warning when a run that shares a shape went to its end without fixing it (fewer frames
+        with a face than it pools)."""
         pool = self._pool()
-        if pool is not None and self.identity is not None and self.fixed_shape is None and interrupted is None:
-            warnings.warn(f"{video}: the shape was never fixed: {len(self.shapes)} frames with a face, {pool} needed; "
-                          "each frame kept its own shape", stacklevel=2)
+        if pool is not None and self.fixed_shape is None and interrupted is None:
+            why = f" (auto: {self.settle_frames} keyframes among the first {pool})" * (self.identity == "auto")
+            warnings.warn(f"{video}: the shape was never fixed: {len(self.shapes)} frames with a face, {pool} "
+                          f"needed{why}; each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
         """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
