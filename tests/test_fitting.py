@@ -280,8 +280,19 @@ def test_nan_points_are_missing_and_left_out_of_the_fit(model, face):
     with pytest.raises(InputError) as exc:
         fit_landmarks(few, scheme, model)
     assert exc.value.param == "landmarks" and str(exc.value) == (
-        "only 5 of the scheme's 50 points with model vertices are given (the others NaN: missing); the projective "
+        "only 5 of the scheme's 50 points with model vertices are given (the other 45 NaN: missing); the projective "
         "camera needs at least 6")
+    # enough points given, but their vertices coplanar (62 of 68 NaN): the landmarks' fault, not the scheme's
+    flat = [k for k, i in enumerate(scheme.point_indices) if model.vertices[scheme.vertex_indices[k], 2] == -0.328]
+    assert len(flat) == 6
+    plane = np.full_like(f, np.nan)
+    plane[scheme.point_indices[flat]] = f[scheme.point_indices[flat]]
+    assert np.isnan(plane).any(axis=1).sum() == 62
+    with pytest.raises(InputError) as exc:
+        fit_landmarks(plane, scheme, model)
+    assert exc.value.param == "landmarks" and str(exc.value) == (
+        "only 6 of the scheme's 50 points with model vertices are given (the other 44 NaN: missing); the model "
+        "vertices of the 6 feature points lie on one plane; the projective camera cannot be estimated from them")
 
 
 def test_too_few_and_degenerate_points(model, face):

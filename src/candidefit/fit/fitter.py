@@ -329,12 +329,16 @@ class Fitter:
             return self
         if (fitter := self._restricted.get(key := given.tobytes())) is None:
             scheme, need = self.scheme.restricted(given), camera_class(self.kind).min_points
-            if scheme.point_indices.size < need:
-                raise InputError(f"only {scheme.point_indices.size} of the scheme's {self.scheme.point_indices.size} "
-                                 f"points with model vertices are given (the others NaN: missing); the {self.kind} "
-                                 f"camera needs at least {need}", param="landmarks")
+            n, of = scheme.point_indices.size, self.scheme.point_indices.size
+            missing = (f"only {n} of the scheme's {of} points with model vertices are given "
+                       f"(the other {of - n} NaN: missing)")
+            if n < need:
+                raise InputError(f"{missing}; the {self.kind} camera needs at least {need}", param="landmarks")
+            fitter = Fitter(self.model, scheme, self.options, experiment=self.experiment)
+            if (planar := fitter._prepared_for(False).planar) is not None:  # the given points' fault, not the scheme's
+                raise InputError(f"{missing}; {planar}", param="landmarks")
             self._restricted = self._restricted if len(self._restricted) < SETUP_CACHE_SIZE else {}
-            fitter = self._restricted[key] = Fitter(self.model, scheme, self.options, experiment=self.experiment)
+            self._restricted[key] = fitter
         return fitter
 
     def start_workers(self, jobs: int) -> WorkerPool:

@@ -82,7 +82,7 @@ def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
     K = model.n_animation_units  # B: A at the feature points off the contour, x and y (2·P, K)
     B = scheme.without_contour().pair_rows(model.A).reshape(-1, 3, K)[:, :2, :].reshape(-1, K)
     names, ids = model.animation_unit_names, model.animation_unit_ids
-    live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max()), 1e-300)
+    live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max(initial=0.0)), 1e-300)  # B empty: all contour
     kept: list[int] = []
     tied: dict[int, tuple[int, float]] = {}
     for j in map(int, np.flatnonzero(live)):  # model order: the AUVs first, AUV6 before AUV7 and AUV10
