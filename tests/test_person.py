@@ -127,7 +127,7 @@ def test_a_bad_view_is_left_out_and_named(model, ibug, fitter, generator):
     assert "img2.jpg left out of the shared shape: large_reprojection_error, camera_degenerate" in messages
     assert any(m.startswith("short.jpg left out of the shared shape: bad input: 3 landmarks given")
                for m in messages)
-    assert set(joint.left_out) == {2, 5}
+    assert set(joint.left_out) == {"img2.jpg", "short.jpg"}  # by name, as used
     assert joint.used == ("img0.jpg", "img1.jpg", "img3.jpg", "img4.jpg")
     assert joint.results[5] is None
     assert "large_reprojection_error" in [w.code for w in joint.results[2].warnings]  # its own fit, reported
@@ -210,7 +210,7 @@ def test_identity_transfer_without_whole_shots_is_empty():
 
 
 # ------------------------------------------------------------------------------------------
-def test_views_are_told_apart_by_index_and_a_bad_scheme_leaves_its_view_out(fitter, generator):
+def test_views_are_told_apart_by_name_and_a_bad_scheme_leaves_its_view_out(fitter, generator):
     _, views = synthetic_person(generator, 1, n=2)
     (lm, size), (lm1, size1) = views
     gap = lm1.copy()
@@ -219,11 +219,18 @@ def test_views_are_told_apart_by_index_and_a_bad_scheme_leaves_its_view_out(fitt
              PersonView(lm1, size1, scheme="bogus", name="other"), PersonView(gap, size1, name="gap")]
     with pytest.warns(UserWarning) as record:
         joint = fitter.fit_person(items)
-    assert set(joint.left_out) == {1, 2} and joint.used == ("img", "gap")
-    assert joint.left_out[1].startswith("bad input: only 0 of the scheme's 50 points with model vertices are given")
-    assert joint.left_out[2].startswith("bad input: scheme must be one of")
-    assert [str(w.message).split(":")[0] for w in record] == ["img left out of the shared shape"] + [
+    assert joint.names == ("img", "img (2)", "other", "gap")  # a name given twice told apart
+    assert set(joint.left_out) == {"img (2)", "other"} and joint.used == ("img", "gap")
+    assert joint.left_out["img (2)"].startswith("bad input: only 0 of the scheme's 50 points with model vertices are "
+                                                "given")
+    assert joint.left_out["other"].startswith("bad input: scheme must be one of")
+    assert [str(w.message).split(":")[0] for w in record] == ["img (2) left out of the shared shape"] + [
         "other left out of the shared shape"]
+    with pytest.raises(InputError) as err:  # a tuple holding one view is not a view
+        fitter.fit_person([(lm,)])
+    assert err.value.param == "items" and err.value.message == (
+        "view 0 is a tuple of 1: a view is a PersonView, a tuple (landmarks, image_size) or (landmarks, image_size, "
+        "scheme), or the landmarks alone")
     assert joint.results[1] is None and joint.results[2] is None
     assert joint.results[3].mesh.landmark_indices.size == 49 and 36 not in joint.results[3].mesh.landmark_indices
     clean = fitter.fit_person([items[0], items[3]])
@@ -362,8 +369,14 @@ def test_parse_identity(model, tmp_path):
         with pytest.raises(InputError, match=message):
             parse_identity(value, 10, True, model)
     (tmp_path / "text.json").write_text("not json")
-    with pytest.raises(InputError, match="--identity: cannot read a shape from it: Expecting value"):
+    with pytest.raises(InputError, match=r"--identity: not a JSON shape file \(a candidefit fit's NAME.json\): "
+                       "Expecting value"):
         parse_identity(str(tmp_path / "text.json"), 10, True, model)
+    (tmp_path / "photo.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    with pytest.raises(InputError) as err:  # a photo given for the shape: said so, not a codec error
+        parse_identity(str(tmp_path / "photo.png"), 10, True, model)
+    assert str(err.value) == (f"{tmp_path / 'photo.png'}: --identity: not a JSON shape file (a candidefit fit's "
+                              "NAME.json): not text")
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(InputError, match="no 14 shape parameters in it"):
         parse_identity(str(tmp_path / "bad.json"), 10, True, model)
@@ -378,7 +391,8 @@ def test_settle_frames_that_nothing_uses_is_one_warning_line(model, tmp_path, ca
     from candidefit.cli.person import parse_identity
 
     fit_json = tmp_path / "face.json"
-    fit_json.write_text(json.dumps({"faces": [{"shape": dict(zip(model.shape_unit_names, range(14), strict=True))}]}))
+    shape = dict(zip(model.shape_unit_names, np.linspace(-4, 4, 14).tolist(), strict=True))  # plausible: no warning
+    fit_json.write_text(json.dumps({"faces": [{"shape": shape}]}))
     for args, returned, why in [
             ((str(fit_json), 5, True), None, "--identity FILE holds its shape from the first frame"),
             (("frames:4", 5, True), 4, "--identity frames:4 fixes the shape from the first 4 frames"),
@@ -388,6 +402,12 @@ def test_settle_frames_that_nothing_uses_is_one_warning_line(model, tmp_path, ca
         parse_identity(args[0], 10, args[2], model)  # the default: not given, no warning
         assert capsys.readouterr().err == ""
     assert parse_identity("auto", 5, True, model) == ("auto", 5) and capsys.readouterr().err == ""
+    shape[model.shape_unit_names[0]] = 50.0  # Head height 50: taken, with one warning line naming it
+    fit_json.write_text(json.dumps({"faces": [{"shape": shape}]}))
+    assert parse_identity(str(fit_json), 10, True, model)[0][0] == 50.0
+    assert capsys.readouterr().err == (f"candidefit: warning: {fit_json}: --identity: {model.shape_unit_ids[0]} = "
+                                       "+50.00 beyond the plausible |shape| <= 4; every frame is fitted with this "
+                                       "shape\n")
 
 
 def test_track_manifest_records_no_settle_frames_for_a_held_shape(clip, model, tmp_path, capsys):

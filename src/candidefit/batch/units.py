@@ -228,7 +228,7 @@ class MuctChunk(WorkUnit):
         share = (time.perf_counter() - t) / len(ks)
         out = []
         for i, res in enumerate(joint.results):
-            why = joint.left_out.get(i)
+            why = joint.left_out.get(joint.names[i])
             error = None if res is not None else " ".join(str(why).removeprefix("bad input: ").split())
             out.append((res, error, share, None if why else person))
         return out

@@ -59,7 +59,7 @@ def shared_shape(photos: list[Path], detector, fit_kw: dict) -> dict | None:
                          for n, x in zip(names, se, strict=True)},
             "undetermined": [model.shape_unit_ids[i] for i in undetermined(se, typical_ranges(model)[:len(se)])],
             "photos": len(photos), "used": list(person.used),
-            "left_out": {**faceless, **{person.names[k]: why for k, why in person.left_out.items()}}}
+            "left_out": {**faceless, **person.left_out}}
 
 
 def parse_identity(value: str | None, settle_frames: int, share_shape: bool, model):
@@ -109,8 +109,10 @@ def _shape_file(path: Path, model):
         d = json.loads(read_regular_file(path, 50_000_000, "--identity shape"))
     except InputError:
         raise
+    except UnicodeDecodeError:  # a photo, ...: not text
+        raise InputError("--identity: not a JSON shape file (a candidefit fit's NAME.json): not text", path) from None
     except (OSError, ValueError) as exc:  # not JSON
-        raise InputError(f"--identity: cannot read a shape from it: {exc}", path) from None
+        raise InputError(f"--identity: not a JSON shape file (a candidefit fit's NAME.json): {exc}", path) from None
     shape = (d.get("same_person") or {}).get("shape") if isinstance(d, dict) else None
     if shape is None and isinstance(d, dict) and isinstance(d.get("images"), list):
         raise InputError(f"--identity: it holds the results of {len(d['images'])} photos; give one photo's "
@@ -131,7 +133,19 @@ def _shape_file(path: Path, model):
         values = np.zeros(0)
     if values.shape != (model.n_shape_units,) or not np.all(np.isfinite(values)):
         raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)", path)
+    _warn_extreme(values, model, path)
     return values
+
+
+def _warn_extreme(shape, model, path: Path) -> None:
+    """One warning line naming the units of an imposed ``shape`` beyond their plausible range (as a
+    fit's ``extreme_units``): every frame is then fitted with that face."""
+    from candidefit.fit.checks import SHAPE_UNIT_MAX
+
+    bad = [f"{model.shape_unit_ids[i]} = {shape[i]:+.2f}" for i in range(len(shape)) if abs(shape[i]) > SHAPE_UNIT_MAX]
+    if bad:
+        warning_line(f"{path}: --identity: {', '.join(bad)} beyond the plausible |shape| <= {SHAPE_UNIT_MAX:g}; every "
+                     "frame is fitted with this shape")
 
 
 def _check_model(d: dict, shape, model, path: Path) -> None:

@@ -58,32 +58,53 @@ class PersonFit:
         One per view, in input order: the fit with the shared shape held; a left-out view's
         own fit (None when its input was bad).
     names : tuple of str
+        One per view, told apart: a name given again gets `` (2)``, `` (3)``, ...
     left_out : dict
-        View index → why, for the views the shared shape was not estimated from.
+        View name → why, for the views the shared shape was not estimated from.
     """
 
     shape: np.ndarray
     shape_se: np.ndarray
     results: tuple[FitResult | None, ...]
     names: tuple[str, ...]
-    left_out: dict[int, str]
+    left_out: dict[str, str]
 
     @property
     def used(self) -> tuple[str, ...]:
         """The names of the views the shared shape was estimated from.
 
-        >>> PersonFit(np.zeros(14), np.zeros(14), (None, None), ("a.jpg", "b.jpg"), {1: "bad input"}).used
+        >>> PersonFit(np.zeros(14), np.zeros(14), (None, None), ("a.jpg", "b.jpg"), {"b.jpg": "bad input"}).used
         ('a.jpg',)
         """
-        return tuple(n for k, n in enumerate(self.names) if k not in self.left_out)
+        return tuple(n for n in self.names if n not in self.left_out)
 
 
 def _as_view(item, k: int) -> PersonView:
+    """Item ``k`` of :func:`fit_person` as a PersonView (named ``view <k>`` unless named)."""
     if isinstance(item, PersonView):
         return item if item.name else PersonView(item.landmarks, item.image_size, item.scheme, f"view {k}")
     if isinstance(item, tuple) and len(item) in (2, 3):
         return PersonView(*item, name=f"view {k}")  # type: ignore[misc]
+    if isinstance(item, tuple) and (not item or np.ndim(item[0]) == 2):  # a tuple of views, not of points
+        raise InputError(f"view {k} is a tuple of {len(item)}: a view is a PersonView, a tuple (landmarks, "
+                         "image_size) or (landmarks, image_size, scheme), or the landmarks alone", param="items")
     return PersonView(item, name=f"view {k}")
+
+
+def _distinct(names) -> tuple[str, ...]:
+    """``names``, a repeated one followed by `` (2)``, `` (3)``, ... (the views' keys of ``left_out``).
+
+    >>> _distinct(["img", "img", "gap"])
+    ('img', 'img (2)', 'gap')
+    """
+    out: list[str] = []
+    for name in names:
+        k, new = 1, name
+        while new in out:
+            k += 1
+            new = f"{name} ({k})"
+        out.append(new)
+    return tuple(out)
 
 
 def _fitters_for(fitter: Fitter, views: list[PersonView]) -> list[Fitter | InputError]:
@@ -285,7 +306,8 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
     """Fit several images of one person with one shared shape (the module's alternation), each view
     with ``fitter``'s model, method and options: :meth:`Fitter.fit_person
     <candidefit.fit.fitter.Fitter.fit_person>` (``items`` as there). InputError (``param='items'``)
-    when no view is given or none can be fitted; a UserWarning per view left out, naming it and why.
+    when no view is given, a view is not one, or none can be fitted; a UserWarning per view left
+    out, naming it and why.
 
     Examples
     --------
@@ -306,11 +328,11 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
         raise InputError(f"items must be an iterable of views, got {type(items).__name__}", param="items") from None
     if not views:
         raise InputError("items must hold at least one view", param="items")
+    names = _distinct(str(v.name) for v in views)
     made = _fitters_for(fitter, views)
     with fitter._one_blas_thread():  # small matrices: threads only cost
         starts, left_out = _first_fits(made, views)
         fitters = cast("list[Fitter]", made)  # a bad scheme's view has no start: its Fitter is not used
-        names = tuple(str(v.name) for v in views)
         for k, why in left_out.items():
             warnings.warn(f"{names[k]} left out of the shared shape: {why}", UserWarning, stacklevel=3)
         good = {k: st for k, st in enumerate(starts) if st is not None and k not in left_out}
@@ -333,7 +355,7 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
             results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
-    return PersonFit(shape, shape_err, tuple(results), names, left_out)
+    return PersonFit(shape, shape_err, tuple(results), names, {names[k]: why for k, why in left_out.items()})
 
 
 def spread_views(results, n: int) -> list[int]:
