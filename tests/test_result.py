@@ -351,6 +351,22 @@ def test_from_dict_of_a_null_unit_warns_non_finite_as_a_fit_does(model, fits):
     assert np.isnan(back.parameters["SU2"])
 
 
+
+def test_from_dict_of_an_extreme_unit_warns_extreme_units_as_a_fit_does(model, fits):
+    """A unit of 1e300 in a file: finite, but not plausible: the fit's ``extreme_units`` warning,
+    once (a file that has it keeps its own)."""
+    d = fits["projective"].to_dict()
+    assert "extreme_units" not in _codes(fits["projective"])
+    head = model.shape_unit_names[0]
+    back = FitResult.from_dict({**d, "shape": {**d["shape"], head: 1e300}}, model)
+    assert back.finite and _codes(back).count("extreme_units") == 1 and "non_finite" not in _codes(back)
+    assert [w.message for w in back.warnings if w.code == "extreme_units"] == [
+        f"{model.shape_unit_ids[0]} = +1e+300 "
+        "(plausible: |shape| <= 4, |action| <= 2): the fit bends the face to reach implausible points"]
+    again = FitResult.from_dict(back.to_dict(), model)
+    assert _codes(again).count("extreme_units") == 1 and again.to_dict() == back.to_dict()
+
+
 def test_from_dict_bad_input(model, fits):
     d = fits["projective"].to_dict()
     with pytest.raises(InputError, match="lacks the key 'mse_px2'"):

@@ -250,7 +250,7 @@ def unit_checks(p: np.ndarray, model) -> list[FitWarning]:
     if not bad.size:
         return []
     ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
-    named = ", ".join(f"{ids[i]} = {p[i]:+.2f}" for i in bad)
+    named = ", ".join(f"{ids[i]} = {p[i]:+.2f}" if abs(p[i]) < 1e6 else f"{ids[i]} = {p[i]:+.3g}" for i in bad)
     return [FitWarning("extreme_units", f"{named} (plausible: |shape| <= {SHAPE_UNIT_MAX:g}, |action| <= "
                        f"{ACTION_UNIT_MAX:g}): the fit bends the face to reach implausible points")]
 

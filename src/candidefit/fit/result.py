@@ -15,7 +15,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.camera_step import FitPose
-from candidefit.fit.checks import FitWarning, finite_values
+from candidefit.fit.checks import FitWarning, finite_values, unit_checks
 from candidefit.fit.options import FitOptions
 from candidefit.geometry.cameras import Camera, camera_from_dict
 from candidefit.geometry.rotations import R_FRONTAL
@@ -318,7 +318,8 @@ class FitResult:
 
         The mesh ``v̂`` is rebuilt from ``model`` (default :func:`candidefit.model.lookup.load_model`;
         its units and fingerprint must be the file's), ``None`` (a non-finite value) becomes NaN;
-        ``from_dict(r.to_dict()).to_dict() == r.to_dict()``.
+        ``from_dict(r.to_dict()).to_dict() == r.to_dict()``. Values a fit would warn about get its
+        warning if the file lacks it (``non_finite``; ``extreme_units``, e.g. a unit of 1e300).
 
         Raises
         ------
@@ -465,8 +466,9 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
                  image_size=None if size is None else (int(size[0]), int(size[1])),
                  focal_length=None if focal is None else float(focal),
                  options=None if options is None else FitOptions.from_dict(options))
-    if result.finite or any(w.code == "non_finite" for w in result.warnings):
-        return result
-    return replace(result, warnings=(*result.warnings, FitWarning(
-        "non_finite", "the result's camera, parameters or projected points contain NaN or infinite values "
-        "(null in the file); the result is not usable")))
+    codes = {w.code for w in result.warnings}  # the fit's own checks of what the file holds, if it lacks them
+    added = [] if "extreme_units" in codes else unit_checks(np.concatenate([parameters.s, parameters.a]), model)
+    if not (result.finite or "non_finite" in codes):
+        added.append(FitWarning("non_finite", "the result's camera, parameters or projected points contain NaN or "
+                                "infinite values (null in the file); the result is not usable"))
+    return replace(result, warnings=(*result.warnings, *added)) if added else result
