@@ -467,7 +467,8 @@ def _result_from_dict(cls: type[FitResult], d: Mapping, model: CandideModel) -> 
                  focal_length=None if focal is None else float(focal),
                  options=None if options is None else FitOptions.from_dict(options))
     codes = {w.code for w in result.warnings}  # the fit's own checks of what the file holds, if it lacks them
-    added = [] if "extreme_units" in codes else unit_checks(np.concatenate([parameters.s, parameters.a]), model)
+    skip = not result.finite or bool(codes & {"extreme_units", "non_finite"})  # as a fit: checked when finite
+    added = [] if skip else unit_checks(np.concatenate([parameters.s, parameters.a]), model)
     if not (result.finite or "non_finite" in codes):
         added.append(FitWarning("non_finite", "the result's camera, parameters or projected points contain NaN or "
                                 "infinite values (null in the file); the result is not usable"))
