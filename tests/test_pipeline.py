@@ -294,3 +294,24 @@ def test_a_detector_given_by_name_is_refused_naming_make_detector(tmp_path):
     with pytest.raises(InputError, match=r"such as make_detector\('dlib'\) .*got 3$"):
         fit_image(tmp_path / "a.jpg", 3)
     assert not (tmp_path / "out").exists()
+
+
+def test_track_of_a_photo_is_refused_with_a_hint_as_fit_of_a_video_is(shared_dir, tmp_path):
+    """``track_video(photo)`` (the CLI's ``track photo.jpg``) used to track it as a one-frame video:
+    refused by its name, naming fit_image, nothing made; as ``fit_image(video)`` names track_video."""
+    from typer.testing import CliRunner
+
+    from candidefit.cli.app import app
+
+    photo = shared_dir / "images" / "obama.jpg"
+    with pytest.raises(InputError) as err:
+        track_video(photo, None, tmp_path / "out")
+    assert str(err.value) == f"{photo}: a photo, not a video: fit_image (candidefit fit) fits photos"
+    r = CliRunner().invoke(app, ["track", str(photo), "-o", str(tmp_path / "out"), "--no-progress"])
+    assert r.exit_code == 2 and r.stderr.splitlines() == [
+        f"candidefit: error: {photo}: a photo, not a video: fit_image (candidefit fit) fits photos"], r.output
+    assert not (tmp_path / "out").exists()
+    clip = tmp_path / "clip.avi"
+    clip.write_bytes(b"")
+    with pytest.raises(InputError, match="a video, not a photo: track_video"):
+        fit_image(clip, None)

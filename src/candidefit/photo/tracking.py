@@ -218,12 +218,12 @@ def track_video(
     Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
-    missing, corrupt or empty video, one without a face in any frame, bad options, an output
+    photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
     """
     from candidefit.photo.detect import BoxLandmarker
-    from candidefit.photo.imaging import iter_video_frames
+    from candidefit.photo.imaging import is_image_name, iter_video_frames
 
     model = given_model(model)
     experiment = fit_kwargs.pop("experiment", None)
@@ -242,6 +242,8 @@ def track_video(
     if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
         policy = RedetectionPolicy(1)
     video = Path(video)
+    if frames is None and is_image_name(video) and video.is_file():  # as fit_image refuses a video
+        raise InputError("a photo, not a video: fit_image (candidefit fit) fits photos", path=video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
