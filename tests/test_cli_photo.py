@@ -236,7 +236,7 @@ def test_track_truncated_video_warns_and_keeps_decoded_frames(small_photo, tmp_p
     d = json.loads(r.stdout)
     assert 1 <= d["frames"] < 6 and d["frames_with_face"] == d["frames"]
     assert any("truncated" in w for w in d["warnings"])
-    assert sum("candidefit: warning:" in ln and "truncated" in ln for ln in r.stderr.splitlines()) == 1
+    assert sum("candidefit: warning:" in ln and "(truncated?)" in ln for ln in r.stderr.splitlines()) == 1
     assert (tmp_path / "out" / "cut_track.csv").is_file() and not (tmp_path / "out" / "cut_overlay.mp4").exists()
 
 

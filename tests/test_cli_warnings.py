@@ -211,6 +211,8 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
     # and the track's own warning naming the frames whose mesh folds (A6-WP has no fold prior)
     assert warnings == [f"candidefit: warning: {clip}: sanity-check warnings on 2 of 4 frames "
                         "(landmarks_outside_image 1, no_head_pose 2)",
+                        f"candidefit: warning: {clip}: the shape was never fixed: 3 frames with a face, 10 needed; "
+                        "each frame kept its own shape",
                         "candidefit: warning: the fitted mesh folds (e_flip > 0) on 3 of 4 frames (0, 2, 3)"]
 
 

@@ -399,7 +399,8 @@ class _FrameLoop:
         pool = self._pool()
         if pool is not None and self.fixed_shape is None and interrupted is None:
             why = f" (auto: {self.settle_frames} keyframes among the first {pool})" * (self.identity == "auto")
-            warnings.warn(f"{video}: the shape was never fixed: {len(self.shapes)} frames with a face, {pool} "
+            n = len(self.shapes)
+            warnings.warn(f"{video}: the shape was never fixed: {n} frame{'s' * (n != 1)} with a face, {pool} "
                           f"needed{why}; each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
