@@ -27,7 +27,7 @@ from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, box_iou
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
-from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit
+from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
 from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
@@ -118,7 +118,7 @@ class TrackResult:
     was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
     (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
     ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
-    the model's fingerprint and the fit ``options``."""
+    the model's fingerprint, the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
     columns: list
@@ -136,6 +136,7 @@ class TrackResult:
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
     openface_columns: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -153,14 +154,15 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``candidefit_version``, fingerprint, options, frame counts, ``complete``,
+        """JSON-able summary: ``settings``, ``candidefit_version``, fingerprint, options, frame counts, ``complete``,
         ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
         ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
         :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({"candidefit_version": __version__, "model_fingerprint": self.model_fingerprint,
+        return to_jsonable({**self.settings, "candidefit_version": __version__,
+                       "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
@@ -210,12 +212,12 @@ def track_video(
     Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
     ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
-    missing, corrupt or empty video, one without a face in any frame, bad options, an output
+    photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
     """
     from candidefit.photo.detect import BoxLandmarker
-    from candidefit.photo.imaging import iter_video_frames
+    from candidefit.photo.imaging import is_image_name, iter_video_frames
 
     model = given_model(model)
     experiment = fit_kwargs.pop("experiment", None)
@@ -228,10 +230,14 @@ def track_video(
     for name, (hook, call) in hooks.items():
         if hook is not None and not callable(hook):
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
-    identity = _check_identity(track.identity, model)  # before the output folder is made
-    # a detector that cannot place landmarks in a box can only scan: every frame is detected
-    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)
+    checked_detector(detector)  # before the output folder is made
+    identity = _check_identity(track.identity, model)
+    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
+    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
+        policy = RedetectionPolicy(1)
     video = Path(video)
+    if frames is None and is_image_name(video) and video.is_file():  # as fit_image refuses a video
+        raise InputError("a photo, not a video: fit_image (candidefit fit) fits photos", path=video)
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
@@ -335,6 +341,7 @@ class _FrameLoop:
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
         self.fixed_shape = self.given
         self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
+        self.scheme: str | None = None  # the first face's landmark scheme
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
         self.fitters = Fitters(model, experiment)  # one precomputed setup for all frames
@@ -354,6 +361,7 @@ class _FrameLoop:
             self.rejected.append((index, reason))
         animation = None
         if face is not None:
+            self.scheme = self.scheme or face.scheme
             self.guard.record(face)
             if self.fixed_shape is None:
                 self.shapes.append(face.result.parameters.s.copy())
@@ -369,6 +377,17 @@ class _FrameLoop:
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
         return face, animation
 
+    def settings(self) -> dict[str, Any]:
+        """What ``NAME_track.json`` records of how the video was tracked: the ``detector`` (its
+        ``name``, else its class), the landmark ``scheme``, its ``detect_scale`` (None: it has none),
+        the ``identity`` (None: the median; ``"joint"``, ``"auto"``, or the given shape by unit name)
+        and the ``settle_frames`` (None: no shape pooled)."""
+        given = None if self.given is None else dict(zip(self.model.shape_unit_names, self.given.tolist(), strict=True))
+        return {"detector": getattr(self.detector, "name", type(self.detector).__name__), "scheme": self.scheme,
+                "detect_scale": getattr(self.detector, "detect_scale", None),
+                "identity": self.identity if given is None else given,
+                "settle_frames": self.settle_frames if given is None else None}
+
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
@@ -383,12 +402,14 @@ class _FrameLoop:
         return self.settle_frames * (AUTO_POOL if self.identity == "auto" else 1) if self.settle_frames else None
 
     def warn_unsettled(self, interrupted: int | None, video: Path) -> None:
-        """A warning when a run asked for a joint shape (``identity`` "joint" or "auto") went to its end
-        without fixing it (too few frames with a face)."""
+        """A warning when a run that shares a shape went to its end without fixing it (fewer frames
+        with a face than it pools)."""
         pool = self._pool()
-        if pool is not None and self.identity is not None and self.fixed_shape is None and interrupted is None:
-            warnings.warn(f"{video}: the shape was never fixed: {len(self.shapes)} frames with a face, {pool} needed; "
-                          "each frame kept its own shape", stacklevel=2)
+        if pool is not None and self.fixed_shape is None and interrupted is None:
+            why = f" (auto: {self.settle_frames} keyframes among the first {pool})" * (self.identity == "auto")
+            n = len(self.shapes)
+            warnings.warn(f"{video}: the shape was never fixed: {n} frame{'s' * (n != 1)} with a face, {pool} "
+                          f"needed{why}; each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
         """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
@@ -549,7 +570,8 @@ class _TrackWriter:
                              complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
                              timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
                              model_fingerprint=self.model.fingerprint, options=loop.options,
-                             openface_table=loop.openface, openface_columns=loop.openface_columns)
+                             openface_table=loop.openface, openface_columns=loop.openface_columns,
+                             settings=loop.settings())
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
