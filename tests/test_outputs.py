@@ -18,6 +18,7 @@ import time
 import zlib
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -582,11 +583,11 @@ def test_track_refuses_before_the_first_frame_to_replace_a_users_file(small_phot
     (tmp_path / "clip_track.csv").write_text("frame,mine\n")
     calls: list = []
     with pytest.raises(InputError, match=r"clip_track\.csv: not written by candidefit, and the output would"):
-        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+        track_video(clip, SimpleNamespace(detect=lambda image: calls.append(1) or []), tmp_path, model=model)
     assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_track.csv"]
     (tmp_path / "clip_track.csv").unlink()
     os.link(clip, tmp_path / "clip_overlay.mp4")  # the video itself at an output's name
     with pytest.raises(InputError) as err:
-        track_video(clip, lambda image: calls.append(1) or [], tmp_path, model=model)
+        track_video(clip, SimpleNamespace(detect=lambda image: calls.append(1) or []), tmp_path, model=model)
     assert err.value.param == "video" and err.value.message.startswith(f"the output would replace the input {clip}:")
     assert calls == [] and sorted(os.listdir(tmp_path)) == ["clip.avi", "clip_overlay.mp4"]
