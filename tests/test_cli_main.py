@@ -105,3 +105,15 @@ def test_progress_bar_columns_follow_its_arguments(capsys, monkeypatch):
     with ProgressBar("batch", "items", enabled=False) as bar:
         bar(1, 2)
     assert capsys.readouterr() == ("", "")
+
+
+def test_fit_json_without_an_output_folder_says_what_made_it(shared_dir, capsys):
+    """The object ``fit --json`` prints without ``-o`` starts as NAME.json does: ``candidefit_version``."""
+    import json
+
+    import candidefit
+
+    pts = shared_dir / "images" / "einstein.pts"
+    assert main(["fit", "--landmarks", str(pts), "--image-size", "640", "480", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert next(iter(d)) == "candidefit_version" and d["candidefit_version"] == candidefit.__version__
