@@ -381,9 +381,9 @@ def test_cli_a_default_folder_is_named_by_where_it_came_from(model_path, tmp_pat
         monkeypatch.delenv("CANDIDEFIT_SHARED", raising=False)
     args = [a.format(env=tmp_path / "env") for a in args]
     assert main(["evaluate", *args, "--variants", "A6-WP", "--model", str(model_path)]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("candidefit: error: " + message.format(env=tmp_path / "env", shared=shared)), err
-    assert err.count("\n") == 1
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if not ln.startswith("candidefit: warning: dlib")]
+    assert len(lines) == 1 and lines[0].startswith(  # one error line (without dlib: also its skip warning)
+        "candidefit: error: " + message.format(env=tmp_path / "env", shared=shared)), lines
 
 
 def test_dlib_group_skipped_with_one_line_without_dlib(model, shared_dir, monkeypatch):
