@@ -90,7 +90,7 @@ class FileSet:
         for name in (manifest, *self.previous):
             self.check(name)
 
-    def check(self, name: str) -> None:
+    def check(self, name: str, listed: set[str] | None = None) -> None:
         """InputError when the file ``name`` exists and the set may not replace it: it is one of the
         inputs, or not written by candidefit (a manifest that is none, a file no manifest of the set
         lists)."""
@@ -98,19 +98,26 @@ class FileSet:
         if not os.path.lexists(path):
             return
         check_not_input(path, self.inputs)
-        manifests = (self.manifest, *self.previous)
-        ours = (listed_files(path) is not None if name in manifests
-                else any(name in (listed_files(self.folder / m) or ()) for m in manifests))
+        if name in (self.manifest, *self.previous):
+            ours = listed_files(path) is not None
+        else:
+            ours = name in (self._listed() if listed is None else listed)
         if not ours:
             raise InputError("not written by candidefit, and the output would replace it: remove it or write the "
                              "output elsewhere", path)
 
+    def _listed(self) -> set[str]:
+        """The names the set's manifests (its own and the ``previous``) list."""
+        return {n for m in (self.manifest, *self.previous) for n in listed_files(self.folder / m) or ()}
+
     def check_owned(self) -> None:
-        """:meth:`check` every file of the folder the set owns (before the work that writes them)."""
+        """:meth:`check` every file of the folder the set owns (before the work that writes them; the
+        manifests read once)."""
+        listed = self._listed()
         with suppress(OSError), os.scandir(self.folder) as entries:
             for entry in entries:
                 if self.owned(entry.name):
-                    self.check(entry.name)
+                    self.check(entry.name, listed)
 
     def __enter__(self) -> FileSet:
         return self
