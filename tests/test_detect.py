@@ -133,6 +133,35 @@ def test_cnn_detector_small_image(images):
     assert dets[0].landmarks.shape == (68, 2) and dets[0].confidence > 0
 
 
+_TINY_SCANS = """
+import gc, sys
+import numpy as np, cv2
+from candidefit.photo.detect import DlibDetector
+img = cv2.resize(cv2.imread(sys.argv[1]), (228, 284), interpolation=cv2.INTER_AREA)
+found = []
+for _ in range(4):
+    for shape in ((5, 5, 3), (9, 9, 3), (200, 9, 3), (1, 1, 3)):
+        for d in (DlibDetector(), DlibDetector(cnn=True), DlibDetector(cnn=True, upsample=(0, 1)),
+                  DlibDetector(cnn=True, detect_scale=0.25)):
+            assert d.detect(np.zeros(shape, np.uint8)) == []
+    gc.collect()
+    found.append(len(DlibDetector(cnn=True, upsample=0).detect(img)))
+print(found)
+"""
+
+
+def test_tiny_images_leave_the_cnn_detector_working(shared_dir):
+    """dlib's CNN on an image smaller than its filters (5x5, 9x9, 200x9) broke the process's heap: the
+    next scans found no face and the process aborted later; such scans are skipped (no face)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _TINY_SCANS, str(shared_dir / "images" / "obama.jpg")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[1, 1, 1, 1]"
+
+
 def test_bad_options_and_images():
     with pytest.raises(InputError, match="upsample"):
         DlibDetector(upsample=-1)

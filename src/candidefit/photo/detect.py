@@ -53,6 +53,10 @@ MIN_SCORE_DEFAULT = 0.05
 #: The default pick is the largest detection scoring within this of the best score.
 SCORE_MARGIN = 1.0
 
+#: The CNN scans no image whose shorter side, upsampled, is below this (its smallest face is ~40 px;
+#: below ~10 px dlib's CNN breaks its heap: docs/research/detectors.md).
+CNN_MIN_SIDE_PX = 32
+
 _PREDICTOR_FILE = "shape_predictor_68_face_landmarks.dat"
 _CNN_FILE = "mmod_human_face_detector.dat"
 
@@ -341,12 +345,9 @@ class DlibDetector:
     def _scan(self, rgb: np.ndarray, level: int) -> tuple[np.ndarray, np.ndarray]:
         """Face boxes (K, 4) as (left, top, right, bottom) and scores (K,) of one scan."""
         if self.cnn:
-            try:
-                found = self._face_detector(rgb, level)
-            except RuntimeError as exc:  # an image smaller than the CNN's filters holds no face
-                if "Filter windows must be small enough" not in str(exc):
-                    raise
-                found = []
+            # dlib's CNN corrupts the heap on a scan smaller than its filters (it raises on some
+            # sizes, writes out of bounds on others): such an image holds no face it could find
+            found = [] if min(rgb.shape[:2]) * 2**level < CNN_MIN_SIDE_PX else self._face_detector(rgb, level)
             rects = [d.rect for d in found]
             scores = np.array([d.confidence for d in found], dtype=float)
             keep = scores > self.adjust_threshold
