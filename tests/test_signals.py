@@ -172,3 +172,29 @@ def test_sigterm_ends_a_commit_waiting_for_the_folder_lock(tmp_path):
     finally:
         os.close(fd)
     assert os.listdir(tmp_path) == []
+
+
+def test_a_signal_while_the_watchdog_starts_is_raised_once_it_is_up(monkeypatch):
+    """A SIGINT inside the watchdog's start (Thread.start's locks) is raised as Interrupted once the
+    handlers and the watchdog are up, and both are undone: raised in there it broke threading's
+    lock (a kill test's run ended 'RuntimeError: release unlocked lock', exit 98)."""
+    import threading
+
+    from candidefit.util import signals
+
+    start = signals._Watchdog.start
+
+    def start_with_a_signal(handler, on_stuck):
+        os.kill(os.getpid(), signal.SIGINT)
+        return start(handler, on_stuck)
+
+    monkeypatch.setattr(signals._Watchdog, "start", staticmethod(start_with_a_signal))
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(signals.Interrupted) as caught:
+        with signals.signals_raise():
+            pytest.fail("the block must not run")
+    assert caught.value.signum == signal.SIGINT
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    assert signal.set_wakeup_fd(-1) == -1  # the watchdog's wake-up fd is unset again
+    time.sleep(0.2)
+    assert not [t for t in threading.enumerate() if t.name == "candidefit-signals"]

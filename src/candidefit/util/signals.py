@@ -130,9 +130,14 @@ def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[Non
     current = signal.getsignal(signal.SIGINT)
     outermost = not isinstance(current, _RaisingHandler)
     handler = current if isinstance(current, _RaisingHandler) else _RaisingHandler()
-    old = {s: signal.signal(s, handler) for s in _SIGNALS}
-    watchdog = _Watchdog.start(handler, on_stuck) if outermost else None
+    old: dict = {}
+    watchdog = None
     try:
+        # a signal while the handlers and the watchdog start (inside Thread.start's locks) is raised
+        # once both are up: raised in there it broke threading's lock ("release unlocked lock")
+        with signals_deferred():
+            old = {s: signal.signal(s, handler) for s in _SIGNALS}
+            watchdog = _Watchdog.start(handler, on_stuck) if outermost else None
         yield
     finally:  # a signal from here on still raises Interrupted, in this finally (callers catch it outside)
         if watchdog is not None:
