@@ -265,7 +265,8 @@ def test_track_of_a_video_without_a_face_writes_nothing_and_keeps_the_earlier_se
     clip = write_video([np.full((120, 160, 3), 127, np.uint8)] * 3, tmp_path / "clip.avi")
     out = tmp_path / "out"
     out.mkdir()
-    listing = {"outputs": {"files": [{"name": "clip_track.csv"}, {"name": "clip_overlay.mp4"}]}}  # an earlier set
+    listing = {"candidefit_version": "0", "model_fingerprint": "0",  # an earlier set
+               "outputs": {"files": [{"name": "clip_track.csv"}, {"name": "clip_overlay.mp4"}]}}
     earlier = {"clip_track.json": json.dumps(listing), "clip_track.csv": "frame\n0\n", "clip_overlay.mp4": "old"}
     for name, text in earlier.items():
         (out / name).write_text(text)

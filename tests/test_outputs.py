@@ -196,7 +196,7 @@ def test_a_commit_that_fails_halfway_leaves_the_previous_set(tmp_path):
         with FileSet(tmp_path, "x.json") as fs:
             for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
                 fs.temp(name).write_bytes(tag + name.encode())
-            return fs.commit({"outputs": {"files": fs.listing()}, "writer": tag.decode()})
+            return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
 
     commit(b"A")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
@@ -220,7 +220,7 @@ def test_concurrent_commits_never_mix(tmp_path):
             with FileSet(tmp_path, "x.json") as fs:
                 for name in ("x_a.bin", "x_b.bin"):
                     fs.temp(name).write_bytes(tag * (1000 + i) + name.encode())
-                fs.commit({"outputs": {"files": fs.listing()}, "writer": tag.decode()})
+                fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
         os._exit(0)
 
     pids = []
@@ -305,16 +305,44 @@ def test_a_set_never_replaces_a_file_candidefit_did_not_write(einstein_fit, mode
     assert _contents(tmp_path) == {mine: b'{"my": "annotations"}'}  # nothing written, no temporary file
 
 
+def test_a_manifest_needs_candidefit_version_and_a_listed_file_its_bytes(einstein_fit, model, tmp_path):
+    """A JSON with an ``outputs.files`` list but no ``candidefit_version`` is not candidefit's; a file
+    the manifest lists but edited since (its sha256 differs) is refused as well, also when the new set
+    would only remove it as stale: one line, every file as it was."""
+    two = replace(einstein_fit, faces=einstein_fit.faces * 2)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "einstein.json").write_text('{"faces": [], "outputs": {"files": [{"name": "precious.txt"}]}}')
+    with pytest.raises(InputError) as err:
+        write_outputs(einstein_fit, foreign, model=model)
+    assert str(err.value) == (f"{foreign / 'einstein.json'}: not written by candidefit, and the output would "
+                              "replace it: remove it or write the output elsewhere")
+    assert os.listdir(foreign) == ["einstein.json"]
+    for edited in ("einstein_overlay.png", "einstein_face1.obj"):  # replaced by the set / removed as stale
+        out = tmp_path / edited
+        write_outputs(two, out, model=model)
+        (out / edited).write_bytes(b"the user's edit")
+        before = _contents(out)
+        with pytest.raises(InputError) as err:
+            write_outputs(einstein_fit, out, model=model)
+        assert str(err.value) == (f"{out / edited}: changed since candidefit wrote it, and the output would "
+                                  "replace it: remove it or write the output elsewhere")
+        assert _contents(out) == before
+        (out / edited).unlink()  # as the line says: then the run writes its set
+        assert len(check_set(Path(write_outputs(einstein_fit, out, model=model)["outputs"]["json"]))) == 3
+
+
 def test_a_set_replaces_its_own_files_and_never_an_input(tmp_path):
     """A rerun replaces the files its manifest (or a ``previous`` one) lists; an input at an output's
     name (a hard link here) is refused with its parameter, before any file is made."""
     def commit(tag: bytes, inputs=None):
         with FileSet(tmp_path, "x.json", previous=["x.partial.json"], inputs=inputs) as fs:
             fs.temp("x_a.bin").write_bytes(tag)
-            return fs.commit({"outputs": {"files": fs.listing()}})
+            return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}})
 
     commit(b"A")
-    (tmp_path / "x.partial.json").write_text(json.dumps({"outputs": {"files": [{"name": "x_b.bin"}]}}))
+    (tmp_path / "x.partial.json").write_text(json.dumps({"candidefit_version": "0",
+                                                        "outputs": {"files": [{"name": "x_b.bin"}]}}))
     (tmp_path / "x_b.bin").write_bytes(b"partial")
     commit(b"B")  # its own x_a.bin replaced, the partial set's x_b.bin and manifest removed
     assert _contents(tmp_path) == {"x.json": (tmp_path / "x.json").read_bytes(), "x_a.bin": b"B"}

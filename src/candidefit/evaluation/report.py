@@ -297,7 +297,8 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise cannot_write(folder, exc) from None
-    with FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None) as files:
+    with FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None,
+                 marks=("candidefit_version", "model_fingerprint")) as files:
         for name, draw in figures.items():
             draw(files.temp(f"{name}.png"))
         for name, text in texts({name: f"{name}.png" for name in figures}).items():

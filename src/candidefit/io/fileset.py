@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -43,16 +44,27 @@ def _sha256(path: Path) -> tuple[int, str]:
         return os.fstat(f.fileno()).st_size, hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def listed_files(manifest: str | Path) -> list[str] | None:
-    """File names a JSON manifest written by :class:`FileSet` lists (``outputs.files[*].name``);
-    None for a missing file or one that is not such a manifest."""
+def listed_files(manifest: str | Path, marks: Iterable[str] = ("candidefit_version",)) -> dict[str, str | None] | None:
+    """The files a JSON manifest written by :class:`FileSet` lists (``outputs.files[*]``: name -> the
+    ``sha256`` recorded, None if none); None for a missing file or one that is not such a manifest
+    (without the keys ``marks``)."""
     try:
-        files = json.loads(Path(manifest).read_text(encoding="utf-8"))["outputs"]["files"]
+        doc = json.loads(Path(manifest).read_text(encoding="utf-8"))
+        files = doc["outputs"]["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    if not isinstance(files, list):
+    if not isinstance(files, list) or not all(isinstance(doc.get(k), str) for k in marks):
         return None
-    return [f["name"] for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)]
+    return {f["name"]: f["sha256"] if isinstance(f.get("sha256"), str) else None
+            for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)}
+
+
+def _changed(path: Path, sha256: str | None) -> bool:
+    """Whether the regular file ``path`` no longer has the ``sha256`` recorded (None: not recorded)."""
+    try:
+        return sha256 is not None and stat.S_ISREG(os.stat(path).st_mode) and _sha256(path)[1] != sha256
+    except OSError:
+        return False
 
 
 def check_not_input(output: str | Path, inputs: Mapping[str, str | Path | None]) -> None:
@@ -75,40 +87,48 @@ class FileSet:
     removed on leaving.
 
     A set never replaces one of ``inputs`` (parameter name -> path) nor a file candidefit did not
-    write (:meth:`check`): InputError, raised for the manifests when the set is made and for each
-    file when it is started."""
+    write or that changed since (:meth:`check`): InputError, raised for the manifests when the set
+    is made, for each file when it is started and for the stale files at the commit. A manifest is
+    a JSON object with the keys ``marks`` (strings) and ``outputs.files``."""
 
     def __init__(self, folder: str | Path, manifest: str, owned: Callable[[str], bool] | None = None,
-                 previous: Iterable[str] = (), inputs: Mapping[str, str | Path | None] | None = None):
+                 previous: Iterable[str] = (), inputs: Mapping[str, str | Path | None] | None = None,
+                 marks: tuple[str, ...] = ("candidefit_version",)):
         self.folder = Path(folder)
         self.manifest = manifest
         self.owned = owned or (lambda name: True)
         self.previous = tuple(previous)
         self.inputs = dict(inputs or {})
+        self.marks = marks
         self._temps: dict[str, Path] = {}
         self.committed = False
         for name in (manifest, *self.previous):
             self.check(name)
 
-    def check(self, name: str, listed: set[str] | None = None) -> None:
+    def check(self, name: str, listed: dict[str, str | None] | None = None) -> None:
         """InputError when the file ``name`` exists and the set may not replace it: it is one of the
         inputs, or not written by candidefit (a manifest that is none, a file no manifest of the set
-        lists)."""
+        lists), or changed since (its bytes are not the ``sha256`` listed)."""
         path = self.folder / name
         if not os.path.lexists(path):
             return
         check_not_input(path, self.inputs)
         if name in (self.manifest, *self.previous):
-            ours = listed_files(path) is not None
+            ours = listed_files(path, self.marks) is not None
         else:
-            ours = name in (self._listed() if listed is None else listed)
+            listed = self._listed() if listed is None else listed
+            ours = name in listed
+            if ours and _changed(path, listed[name]):
+                raise InputError("changed since candidefit wrote it, and the output would replace it: remove it or "
+                                 "write the output elsewhere", path)
         if not ours:
             raise InputError("not written by candidefit, and the output would replace it: remove it or write the "
                              "output elsewhere", path)
 
-    def _listed(self) -> set[str]:
-        """The names the set's manifests (its own and the ``previous``) list."""
-        return {n for m in (self.manifest, *self.previous) for n in listed_files(self.folder / m) or ()}
+    def _listed(self) -> dict[str, str | None]:
+        """The names the set's manifests (its own and the ``previous``) list, with their ``sha256``."""
+        return {n: h for m in (self.manifest, *self.previous)
+                for n, h in (listed_files(self.folder / m, self.marks) or {}).items()}
 
     def check_owned(self) -> None:
         """:meth:`check` every file of the folder the set owns (before the work that writes them; the
@@ -167,9 +187,10 @@ class FileSet:
             raise cannot_write(target, exc) from None
         new = set(self._temps)
         with _folder_lock(self.folder), signals_deferred():  # the wait for the lock stays interruptible
-            old_manifests = [self.manifest, *self.previous]
-            stale = [n for m in old_manifests for n in listed_files(self.folder / m) or ()
-                     if n not in new and self.owned(n) and os.sep not in n]
+            listed = self._listed()
+            stale = [n for n in listed if n not in new and self.owned(n) and os.sep not in n]
+            for name in stale:
+                self.check(name, listed)
             backups = self._swap_in()
             self._temps = {}
             self.committed = True

@@ -500,6 +500,7 @@ def _listed(frames: list[int]) -> str:
 
 _TRACK_FILES = r"(_track\.(partial\.)?(csv|parquet|openface\.csv|glb)|_overlay\.mp4)"
 _PARTIAL_FILES = r"_track\.partial\.(csv|parquet|openface\.csv|glb)"
+_MARKS = ("candidefit_version", "model_fingerprint")  # the keys of a track manifest (io.fileset)
 
 
 class _TrackWriter:
@@ -514,7 +515,7 @@ class _TrackWriter:
         self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
         self.fset = FileSet(out_dir, f"{stem}_track.json", owned=_owned_by(stem, _TRACK_FILES),
-                            previous=[f"{stem}_track.partial.json"], inputs={"video": video})
+                            previous=[f"{stem}_track.partial.json"], inputs={"video": video}, marks=_MARKS)
         self.fset.check_owned()  # before the first frame: no output replaces an input or a file not ours
         try:
             self.writer = (VideoOverlayWriter(self.fset.temp(f"{stem}_overlay.mp4"), fps, atomic=False,
@@ -576,7 +577,7 @@ class _TrackWriter:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
                 return result
-            target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES))
+            target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES), marks=_MARKS)
             base = f"{stem}_track.partial"
         else:
             if writer is not None:
