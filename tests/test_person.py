@@ -270,6 +270,22 @@ def test_cli_same_person_fits_every_photo_with_one_shape(shared_dir, tmp_path, c
         assert entry["faces"][0]["shape"] == pytest.approx(person["shape"], abs=1e-12)
 
 
+def test_cli_same_person_of_one_photo_prints_the_one_photo_object(shared_dir, tmp_path, capsys):
+    """As formats.md says for ``fit --json``: one photo, the one-photo object (``same_person`` at its
+    top, as in its NAME.json), not ``{"images": [...]}``."""
+    import json
+
+    pytest.importorskip("dlib", reason="fit IMAGE detects faces: dlib ('detect' extra)")
+    from candidefit.cli.app import main
+
+    photo = shared_dir / "images" / "einstein.jpg"
+    assert main(["fit", str(photo), "--same-person", "--json", "-o", str(tmp_path)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert next(iter(d)) == "candidefit_version" and "images" not in d and d["image"] == str(photo)
+    assert d["same_person"]["photos"] == 1 and d["same_person"]["used"] == [str(photo)] and len(d["faces"]) == 1
+    assert json.loads((tmp_path / "einstein.json").read_text())["same_person"] == d["same_person"]
+
+
 def test_cli_same_person_photo_without_a_face_is_one_error_line(shared_dir, tmp_path, capsys):
     import json
 

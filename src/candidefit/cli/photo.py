@@ -103,8 +103,7 @@ class _Tally:
         """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
         ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
         if json_out:
-            _print_json(self.entries[0] if len(self.entries) == 1 and not self.extra
-                        else {key: self.entries, **self.extra})
+            _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries, **self.extra})
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
