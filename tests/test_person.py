@@ -396,6 +396,11 @@ def test_parse_identity(model, tmp_path):
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(InputError, match="no 14 shape parameters in it"):
         parse_identity(str(tmp_path / "bad.json"), 10, True, model)
+    nulled = {**dict.fromkeys(model.shape_unit_names, 0.0), model.shape_unit_names[2]: None}  # a unit null
+    (tmp_path / "null.json").write_text(json.dumps({"faces": [{"shape": nulled}]}))
+    with pytest.raises(InputError) as err:
+        parse_identity(str(tmp_path / "null.json"), 10, True, model)
+    assert str(err.value) == f"{tmp_path / 'null.json'}: --identity: shape unit 'Eyes vertical position' is null in it"
     with pytest.raises(InputError, match="--identity holds one shape: drop --no-share-shape"):
         parse_identity("auto", 10, False, model)
 

@@ -127,6 +127,9 @@ def _shape_file(path: Path, model):
         _check_model(d, shape, model, path)
     if isinstance(shape, dict):
         shape = [shape.get(n) for n in model.shape_unit_names]
+        null = [n for n, v in zip(model.shape_unit_names, shape, strict=True) if v is None]
+        if null:
+            raise InputError(f"--identity: shape unit {null[0]!r} is null in it", path)
     try:
         values = np.array(shape, dtype=float)
     except (TypeError, ValueError):
