@@ -88,7 +88,7 @@ def test_read_image_text_file(tmp_path):
 def test_read_image_empty_file_and_folder(tmp_path):
     p = tmp_path / "empty.png"
     p.write_bytes(b"")
-    _raises_naming(p)
+    assert str(_raises_naming(p)) == f"{p}: is empty (0 bytes)"  # as a 0-byte video
     _raises_naming(tmp_path)
 
 
@@ -332,7 +332,7 @@ def test_missing_and_empty_video_raise(tmp_path):
     _raises_naming(tmp_path / "none.mp4", iter_video_frames)
     p = tmp_path / "empty.avi"
     p.write_bytes(b"")
-    _raises_naming(p, iter_video_frames)
+    assert str(_raises_naming(p, iter_video_frames)) == f"{p}: is empty (0 bytes)"  # as a 0-byte image
 
 
 def test_truncated_video_warns(tmp_path):

@@ -187,9 +187,7 @@ def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) ->
     max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
     if is_video_name(path) and Path(path).is_file():  # by its name: a video may also be too large to read here
         raise InputError("a video, not a photo: track_video (candidefit track) reads videos", path=path)
-    data = read_regular_file(path, max_bytes, "image")
-    if not data:
-        raise InputError("image file is empty", path=path)
+    data = read_regular_file(path, max_bytes, "image", empty=False)
     header = image_header_size(data)
     if header is not None:
         _check_pixels(header, max_pixels, path)
@@ -411,7 +409,7 @@ def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
     start = int(start)
     if start < 0:
         raise InputError(f"start must be a frame index >= 0, got {start}", param="start")
-    check_regular_file(path, None, "video")
+    check_regular_file(path, None, "video", empty=False)
     stack = ExitStack()
     try:
         name = stack.enter_context(opencv_path(path))

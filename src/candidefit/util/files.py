@@ -40,9 +40,11 @@ def _size_text(n: int) -> str:
     return f"{n / MiB:.1f} MiB" if n >= MiB else f"{n} bytes"
 
 
-def _check_stat(st: os.stat_result, path: Path, max_bytes: int | None, what: str) -> None:
+def _check_stat(st: os.stat_result, path: Path, max_bytes: int | None, what: str, empty: bool = True) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"is {file_kind(st.st_mode)}, not {_article(what)} {what} file", path)
+    if not empty and st.st_size == 0:
+        raise InputError("is empty (0 bytes)", path)
     if max_bytes is not None and st.st_size > max_bytes:
         raise InputError(f"{what} file too large: {_size_text(st.st_size)} (the limit is "
                          f"{_size_text(max_bytes)})", path)
@@ -54,10 +56,10 @@ def _os_error(exc: OSError, path: Path, what: str) -> InputError:
     return InputError(f"cannot read {what} file: {exc.strerror or exc}", path)
 
 
-def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Path:
+def check_regular_file(path: str | Path, max_bytes: int | None, what: str, empty: bool = True) -> Path:
     """Refuse (InputError naming the file) ``path`` unless it is an existing regular file of at most
-    ``max_bytes`` (None: no limit); for readers that hand the path on to another library; returns
-    ``path``. ``what`` names the file's kind in the message."""
+    ``max_bytes`` (None: no limit), and not of 0 bytes unless ``empty``; for readers that hand the
+    path on to another library; returns ``path``. ``what`` names the file's kind in the message."""
     path = Path(path)
     try:
         st = os.stat(path)
@@ -65,14 +67,15 @@ def check_regular_file(path: str | Path, max_bytes: int | None, what: str) -> Pa
         raise _os_error(exc, path, what) from None
     except ValueError:  # a NUL byte in the path
         raise InputError(f"invalid {what} file name (NUL byte)", path) from None
-    _check_stat(st, path, max_bytes, what)
+    _check_stat(st, path, max_bytes, what, empty)
     return path
 
 
-def read_regular_file(path: str | Path, max_bytes: int | None, what: str) -> bytes:
-    """The bytes of a regular file of at most ``max_bytes`` (None: no limit), never blocking (stat,
-    open with ``O_NONBLOCK``, fstat, bounded read); InputError naming the file otherwise."""
-    path = check_regular_file(path, max_bytes, what)
+def read_regular_file(path: str | Path, max_bytes: int | None, what: str, empty: bool = True) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes`` (None: no limit; 0 bytes refused unless
+    ``empty``), never blocking (stat, open with ``O_NONBLOCK``, fstat, bounded read); InputError
+    naming the file otherwise."""
+    path = check_regular_file(path, max_bytes, what, empty)
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
         | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
     try:
