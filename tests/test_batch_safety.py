@@ -427,7 +427,7 @@ def test_a_photo_whose_faces_score_too_low_names_the_flag(in_process, shared_dir
 def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, tmp_path, capsys):
     """A table run into a folder that holds a landmark file's run: ``faces``, ``failures`` and
     ``units`` count the whole dataset (2 units, 11 faces), ``units_run``/``faces_run`` this run's;
-    the summary line says which is which."""
+    the summary line says which is which, and a rerun with nothing left that there was nothing to do."""
     import json
 
     from candidefit.cli.app import main
@@ -438,8 +438,8 @@ def test_summary_counts_the_dataset_and_this_run_apart(in_process, pts, table, t
     d = json.loads(capsys.readouterr().out)
     assert rc == 0 and (d["units"], d["faces"], d["failures"], d["units_run"], d["faces_run"]) == (2, 11, 0, 1, 10)
     rc = main(["batch", str(table[0]), "-o", str(out), *PTS_ARGS])
-    assert rc == 0 and capsys.readouterr().out.startswith(
-        f"batch: 11 faces, 0 failures in {out} (2 units); this run: 0 units, 0 faces in ")
+    assert rc == 0 and capsys.readouterr().out == (  # no "0.0 faces/s on 0 worker(s)"
+        f"batch: 11 faces, 0 failures in {out} (2 units); this run: nothing to do: 2 units already done\n")
 
 
 @pytest.mark.parametrize("extra", [(), ("--group", "subject")])

@@ -298,7 +298,8 @@ def test_a_detector_given_by_name_is_refused_naming_make_detector(tmp_path):
 
 def test_track_of_a_photo_is_refused_with_a_hint_as_fit_of_a_video_is(shared_dir, tmp_path):
     """``track_video(photo)`` (the CLI's ``track photo.jpg``) used to track it as a one-frame video:
-    refused by its name, naming fit_image, nothing made; as ``fit_image(video)`` names track_video."""
+    refused by its name, naming fit_image (the CLI: candidefit fit), nothing made; as ``fit_image(video)``
+    names track_video."""
     from typer.testing import CliRunner
 
     from candidefit.cli.app import app
@@ -308,8 +309,8 @@ def test_track_of_a_photo_is_refused_with_a_hint_as_fit_of_a_video_is(shared_dir
         track_video(photo, None, tmp_path / "out")
     assert str(err.value) == f"{photo}: a photo, not a video: fit_image (candidefit fit) fits photos"
     r = CliRunner().invoke(app, ["track", str(photo), "-o", str(tmp_path / "out"), "--no-progress"])
-    assert r.exit_code == 2 and r.stderr.splitlines() == [
-        f"candidefit: error: {photo}: a photo, not a video: fit_image (candidefit fit) fits photos"], r.output
+    assert r.exit_code == 2 and r.stderr.splitlines() == [  # the CLI names the command, not the Python function
+        f"candidefit: error: {photo}: a photo, not a video: candidefit fit fits photos"], r.output
     assert not (tmp_path / "out").exists()
     clip = tmp_path / "clip.avi"
     clip.write_bytes(b"")

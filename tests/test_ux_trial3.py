@@ -129,7 +129,7 @@ def test_fit_on_a_video_says_it_is_one_and_what_reads_it(shared_dir, tmp_path, c
     video = shared_dir / "videos" / "single_face.mp4"
     out = tmp_path / "out"
     assert _run(capsys, ["fit", video, "-o", out]) == (
-        2, "", f"candidefit: error: {video}: a video, not a photo: track_video (candidefit track) reads videos\n")
+        2, "", f"candidefit: error: {video}: a video, not a photo: candidefit track reads videos\n")  # no Python name
     assert not out.exists()
     with pytest.raises(InputError, match="^.*: a video, not a photo: track_video"):
         read_image(video)

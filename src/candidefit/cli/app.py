@@ -10,6 +10,7 @@ import sys
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
+from itertools import takewhile
 from pathlib import Path
 from typing import Any
 
@@ -321,6 +322,11 @@ def _usage_error(exc: Any, argv: list[str]) -> str | None:
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or " ".join(_command(argv)[1])
     message = exc.format_message().strip()
+    option = (getattr(exc, "option_name", None), *(getattr(getattr(exc, "param", None), "opts", None) or ()))
+    if "--image-size" in option:  # not Typer's words on one number: what was given, and how
+        k = argv.index("--image-size") + 1 if "--image-size" in argv else len(argv)
+        given = " ".join(takewhile(lambda t: t[:1] != "-" or t[1:2].isdigit(), argv[k:k + 2]))
+        return f"--image-size takes two numbers: --image-size W H (width, height in pixels), got {given or 'none'}"
     if any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__):  # Click's 'no arguments: the help'
         if message:  # plain Click formats the help into the message; Typer's rich help is printed already
             sys.stdout.write(message + "\n")

@@ -138,8 +138,9 @@ def _report(s, json_out: bool) -> None:
     if json_out:
         _print_json(s.to_dict())
     else:
-        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units); this run: "
-                    f"{s.units_run} units, {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on "
-                    f"{s.workers} worker(s)")
+        done = (f"nothing to do: {s.units} units already done" if s.units_run == 0 and s.complete else
+                f"{s.units_run} units, {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on "
+                f"{s.workers} worker(s)")
+        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units); this run: {done}")
     if s.failures:
         raise typer.Exit(1 if s.faces else 2)
