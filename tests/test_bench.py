@@ -133,6 +133,10 @@ def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
         assert out["pinned_cpu"] in os.sched_getaffinity(0)
     monkeypatch.setitem(sys.modules, "eos", None)
     out = run_benchmark(model, n=1, methods=["A6-WP"], eos_dir=eos_dir, jobs=())
+    from candidefit import __version__
+
+    assert list(out)[:2] == ["candidefit_version", "model_fingerprint"]  # what made it, first, as evaluate's JSON
+    assert (out["candidefit_version"], out["model_fingerprint"]) == (__version__, model.fingerprint)
     assert out["eos_ms_median"] is None and out["eos_no_contour_ms_median"] is None
     assert out["eos_ratio"] is None and out["eos_no_contour_ratio"] is None
     assert out["fit_many_faces_per_s"] == {} and out["fit_many_startup_s"] == {} and out["fit_many_faces"] == 0

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.synthetic import generate_faces
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
@@ -160,8 +161,9 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
 
     scheme, faces = benchmark_faces(model, n, seed)
     methods = list(methods or METHODS)
-    out: dict = {"faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1, "repeat": repeat,
-                 "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None, "methods": {}}
+    out: dict = {**provenance(model), "faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1,
+                 "repeat": repeat, "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+                 "methods": {}}
     with threadpool_limits(limits=1), one_cpu() as cpu:
         out["pinned_cpu"] = cpu
         for name in methods:

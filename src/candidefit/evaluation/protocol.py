@@ -478,9 +478,9 @@ def _load_average() -> float | None:
 
 def provenance(model: CandideModel) -> dict:
     """What made a run, at the top of its JSON: ``candidefit_version`` and the model's ``model_fingerprint``."""
-    from candidefit._version import __version__
+    from candidefit._version import versioned
 
-    return {"candidefit_version": __version__, "model_fingerprint": model.fingerprint}
+    return versioned({"model_fingerprint": model.fingerprint})
 
 
 def collecting(warn: Callable[[str], None] | None) -> tuple[list[str], Callable[[str], None]]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit._version import __version__
+from candidefit._version import versioned
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
@@ -192,7 +192,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
                 for ext in meshes:
                     r.export(files.temp(f"{base}.{ext}"), ext, frame=mesh_frame)
                     outputs["meshes"].append(str(out_dir / f"{base}.{ext}"))
-        d = {"candidefit_version": __version__, **fit.to_dict(), **(extra or {})}
+        d = versioned({**fit.to_dict(), **(extra or {})})
         outputs["files"] = files.listing()
         d["outputs"] = outputs
         files.commit(d)
