@@ -16,7 +16,7 @@ from pathlib import Path
 
 import typer
 
-from candidefit._version import __version__
+from candidefit._version import versioned
 from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
@@ -103,8 +103,7 @@ class _Tally:
         """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
         ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
         if json_out:
-            _print_json(self.entries[0] if len(self.entries) == 1 and not self.extra
-                        else {key: self.entries, **self.extra})
+            _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries, **self.extra})
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
@@ -295,7 +294,7 @@ class _PhotoJob(_Tally):
             _check_faces(sources[k], res.faces)
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
-                return res, {"candidefit_version": __version__, **res.to_dict(), **extra}  # as NAME.json
+                return res, versioned({**res.to_dict(), **extra})  # as NAME.json
             from candidefit.photo.outputs import write_outputs
 
             return res, write_outputs(res, self.out_dir, name=names[k][0], extra=extra, **self.write_kw)
