@@ -315,8 +315,9 @@ def test_a_manifest_needs_candidefit_version_and_a_listed_file_its_bytes(einstei
     (foreign / "einstein.json").write_text('{"faces": [], "outputs": {"files": [{"name": "precious.txt"}]}}')
     with pytest.raises(InputError) as err:
         write_outputs(einstein_fit, foreign, model=model)
-    assert str(err.value) == (f"{foreign / 'einstein.json'}: not written by candidefit, and the output would "
-                              "replace it: remove it or write the output elsewhere")
+    assert str(err.value) == (f"{foreign / 'einstein.json'}: a manifest without candidefit_version (an earlier "
+                              "release's, or made by hand), and the output would replace it: remove it or write "
+                              "the output elsewhere")
     assert os.listdir(foreign) == ["einstein.json"]
     for edited in ("einstein_overlay.png", "einstein_face1.obj"):  # replaced by the set / removed as stale
         out = tmp_path / edited

@@ -115,6 +115,10 @@ class FileSet:
         check_not_input(path, self.inputs)
         if name in (self.manifest, *self.previous):
             ours = listed_files(path, self.marks) is not None
+            if not ours and listed_files(path, ()) is not None:
+                raise InputError(f"a manifest without {' and '.join(self.marks)} (an earlier release's, or made by "
+                                 "hand), and the output would replace it: remove it or write the output elsewhere",
+                                 path)
         else:
             listed = self._listed() if listed is None else listed
             ours = name in listed
