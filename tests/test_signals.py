@@ -190,11 +190,13 @@ def test_a_signal_while_the_watchdog_starts_is_raised_once_it_is_up(monkeypatch)
 
     monkeypatch.setattr(signals._Watchdog, "start", staticmethod(start_with_a_signal))
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    wakeup = signal.set_wakeup_fd(-1)  # another's (an earlier test's asyncio loop) is kept: put back
+    signal.set_wakeup_fd(wakeup)
     with pytest.raises(signals.Interrupted) as caught:
         with signals.signals_raise():
             pytest.fail("the block must not run")
     assert caught.value.signum == signal.SIGINT
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
-    assert signal.set_wakeup_fd(-1) == -1  # the watchdog's wake-up fd is unset again
+    assert signal.set_wakeup_fd(wakeup) == wakeup  # the watchdog's wake-up fd is unset again
     time.sleep(0.2)
     assert not [t for t in threading.enumerate() if t.name == "candidefit-signals"]
