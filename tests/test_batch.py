@@ -25,6 +25,7 @@ from candidefit.batch.plan import input_slug, plan_units
 from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoChunk, SkippedRows
 from candidefit.batch.work import BatchConfig, WorkerState
 from candidefit.errors import InputError
+from candidefit.io.fileset import FileSet
 
 #: Columns that hold times (they differ between runs; every other column must not).
 TIMES = ("t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s")
@@ -531,13 +532,24 @@ def test_fingerprint_and_manifest(tmp_path):
     (tmp_path / a.key).parent.mkdir()
     (tmp_path / a.key).write_bytes(b"")
     (tmp_path / "mine.txt").write_text("kept")
-    (tmp_path / "_overlays" / "a-1").mkdir(parents=True)
-    (tmp_path / "_overlays" / "a-1" / "a_overlay.png").write_bytes(b"png")
+    overlays = tmp_path / "_overlays" / "a-1"
+    overlays.mkdir(parents=True)
+    with FileSet(overlays, "a.json") as fs:  # a photo's output set, as write_outputs makes it
+        fs.temp("a_overlay.png").write_bytes(b"png")
+        fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}})
     assert done_keys(tmp_path) == {a.key}
     remove_dataset(tmp_path, None)  # no manifest: nothing is removed
     assert sorted(p.name for p in tmp_path.iterdir()) == ["_manifest.json", "_overlays", "input=a-1", "mine.txt"]
+    (overlays / "a_overlay.png").write_bytes(b"the user's edit")  # refused, nothing removed
+    before = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*"))
+    with pytest.raises(InputError, match=r"a_overlay\.png: changed since candidefit wrote it"):
+        remove_dataset(tmp_path, m2)
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == before
+    (overlays / "a_overlay.png").write_bytes(b"png")
+    (overlays / "notes.txt").write_text("mine")  # a user's file among the overlays stays, with its folder
     remove_dataset(tmp_path, m2)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.txt"]
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
+        "_overlays", "_overlays/a-1", "_overlays/a-1/notes.txt", "mine.txt"]
     (tmp_path / MANIFEST).write_text('{"format": "something else"}')
     with pytest.raises(InputError, match="not a candidefit batch manifest"):
         load_manifest(tmp_path)

@@ -200,3 +200,23 @@ def test_a_signal_while_the_watchdog_starts_is_raised_once_it_is_up(monkeypatch)
     assert signal.set_wakeup_fd(wakeup) == wakeup  # the watchdog's wake-up fd is unset again
     time.sleep(0.2)
     assert not [t for t in threading.enumerate() if t.name == "candidefit-signals"]
+
+
+def test_quiet_forks_leave_the_signals_to_the_parent():
+    """A process forked inside quiet_forks (batch's Dask workers) ignores SIGINT, takes SIGTERM's
+    default action and has no wake-up fd (a SIGTERM to batch's process group printed the workers'
+    tracebacks); the parent's Ctrl-C meanwhile is held back and raised on leaving (it was lost)."""
+    from candidefit.util.signals import Interrupted, quiet_forks, signals_raise
+
+    reached = False
+    with pytest.raises(Interrupted):
+        with signals_raise(), quiet_forks():
+            pid = os.fork()
+            if pid == 0:
+                quiet = (signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+                         and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL and signal.set_wakeup_fd(-1) == -1)
+                os._exit(0 if quiet else 1)
+            os.kill(os.getpid(), signal.SIGINT)
+            reached = True  # held back: the block goes on
+    assert reached
+    assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import stat
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager, suppress
@@ -220,15 +219,32 @@ def remove_dataset(out: Path, manifest: dict | None) -> None:
     if manifest is None:
         return
     out = Path(out)
+    overlays = [f for name in _inputs(manifest) for f in _overlay_sets(out / OVERLAYS / name)]  # checked first
     for e in manifest.get("units", []):
         (out / e["key"]).unlink(missing_ok=True)
+    for f in overlays:
+        f.unlink(missing_ok=True)
     for name in _inputs(manifest):
-        with suppress(OSError):  # a folder still holding a file (a killed run's temporary one) stays
-            (out / f"input={name}").rmdir()
-        shutil.rmtree(out / OVERLAYS / name, ignore_errors=True)
-    with suppress(OSError):
-        (out / OVERLAYS).rmdir()
+        for folder in (out / f"input={name}", out / OVERLAYS / name, out / OVERLAYS):
+            remove_stale_temp_files(folder)
+            with suppress(OSError):  # a folder still holding a file (the user's) stays
+                folder.rmdir()
     (out / MANIFEST).unlink(missing_ok=True)
+
+
+def _overlay_sets(folder: Path) -> list[Path]:
+    """The files of the output sets in a batch's overlay ``folder`` (each JSON manifest and the files it
+    lists); InputError for a JSON that is no manifest or a listed file changed since it was written."""
+    from candidefit.io.fileset import FileSet, listed_files
+
+    files = []
+    for m in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        fs = FileSet(folder, m.name)  # refuses a JSON that is not candidefit's
+        for name in listed_files(m) or {}:
+            fs.check(name)  # refuses a file edited since
+            files.append(folder / name)
+        files.append(m)
+    return files
 
 
 def read(out) -> Any:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Iterable, Sequence
+from contextlib import suppress
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partiti
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.paths import output_folder, shown_path
-from candidefit.util.signals import signal_of
+from candidefit.util.signals import quiet_forks, signal_of
 from candidefit.util.workers import usable_cpus
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
@@ -100,23 +100,6 @@ def _have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
-@contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while inside (main thread only): the workers started meanwhile inherit it, so a
-    Ctrl-C reaches only the client, which shuts the cluster down."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 class _Cluster:
     """A Dask client: connected to ``scheduler``, or to a local cluster of ``workers`` processes
     (one thread each) that it owns and closes (``with`` block)."""
@@ -140,7 +123,7 @@ class _Cluster:
                 from distributed import LocalCluster
 
                 n = self.n_workers or usable_cpus()
-                with _sigint_ignored(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
+                with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
                     self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                                 dashboard_address="127.0.0.1:0",
                                                 silence_logs=logging.ERROR, worker_dashboard_address=None)

@@ -8,9 +8,9 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
-__all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred"]
+__all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred", "quiet_forks"]
 
 # --------------------------------------------------------------------------- signals
 
@@ -133,10 +133,10 @@ def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[Non
     old: dict = {}
     watchdog = None
     try:
-        # a signal while the handlers and the watchdog start (inside Thread.start's locks) is raised
-        # once both are up: raised in there it broke threading's lock ("release unlocked lock")
+        old = {s: signal.signal(s, handler) for s in _SIGNALS}
+        # a signal while the watchdog starts (inside Thread.start's locks) is raised once it is up:
+        # raised in there it broke threading's lock ("release unlocked lock")
         with signals_deferred():
-            old = {s: signal.signal(s, handler) for s in _SIGNALS}
             watchdog = _Watchdog.start(handler, on_stuck) if outermost else None
         yield
     finally:  # a signal from here on still raises Interrupted, in this finally (callers catch it outside)
@@ -170,3 +170,35 @@ def signals_deferred() -> Iterator[None]:
         if handler.depth == 0 and handler.pending is not None:
             signum, handler.pending = handler.pending, None
             raise Interrupted(signum)
+
+
+#: How many :func:`quiet_forks` blocks this process is inside.
+_quiet = 0
+
+
+def _after_fork_in_child() -> None:
+    global _quiet
+    if _quiet:
+        _quiet = 0
+        signal.set_wakeup_fd(-1)  # the parent's watchdog pipe: no byte of the child's in it
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+@contextmanager
+def quiet_forks() -> Iterator[None]:
+    """Processes forked while inside (a Dask cluster's workers) ignore SIGINT and take SIGTERM's
+    default action, with no wake-up fd: a Ctrl-C or a SIGTERM to the process group is the parent's
+    to handle, without a worker's traceback. Inside :func:`signals_raise` the parent's own signals
+    are held back meanwhile and raised on leaving (:func:`signals_deferred`)."""
+    global _quiet
+    raising = _in_main_thread() and isinstance(signal.getsignal(signal.SIGINT), _RaisingHandler)
+    _quiet += 1
+    try:
+        with signals_deferred() if raising else nullcontext():
+            yield
+    finally:
+        _quiet -= 1
