@@ -387,10 +387,15 @@ def test_no_face_hints_name_only_the_settings_not_tried(tmp_path, capsys):
 
     tiny = tmp_path / "tiny.png"
     tiny.write_bytes(encode_image(np.zeros((5, 5, 3), np.uint8), ".png"))
+    blank = tmp_path / "blank.png"
+    blank.write_bytes(encode_image(np.zeros((40, 40, 3), np.uint8), ".png"))
     for flags, hint in (([], " (try --upsample 2 or --cnn)"), (["--cnn"], " (try --upsample 2)"),
                         (["--upsample", 1, "--cnn"], "")):
-        code, out, err = _run(capsys, ["fit", tiny, *flags])
-        assert code == 2 and err == f"candidefit: error: {tiny}: no face found{hint}\n"
+        code, out, err = _run(capsys, ["fit", blank, *flags])
+        assert code == 2 and err == f"candidefit: error: {blank}: no face found{hint}\n"
+        code, out, err = _run(capsys, ["fit", tiny, *flags])  # no setting would find a face there
+        assert code == 2 and err == (f"candidefit: error: {tiny}: no face found (the photo is 5x5 px: too small for "
+                                     "the smallest face a detector finds, 20 px)\n")
 
 
 def test_demo_errors_say_what_is_wrong(small_photo, tmp_path, capsys):
@@ -400,7 +405,7 @@ def test_demo_errors_say_what_is_wrong(small_photo, tmp_path, capsys):
     code, out, err = _run(capsys, ["demo", "-o", tmp_path / "d9", "--images", folder, "--min-score", 5])
     assert code == 2 and out == "" and not (tmp_path / "d9").exists()
     assert _errors(err) == [f"candidefit: error: {folder / 'obama.jpg'}: no face found scoring at least "
-                            "--min-score (1 below it) (try --upsample 2 or --cnn)"]
+                            "--min-score (1 below it: try a lower --min-score)"]
     for images, what in ((tmp_path / "nosuch", "no such folder"), (small_photo, "not a folder"),
                          (tmp_path, "none of the demo photos einstein.jpg, image_0010.png, obama.jpg, biden.jpg "
                                     "is in the folder")):

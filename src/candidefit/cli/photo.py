@@ -59,6 +59,22 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
+#: A photo whose shorter side is below this holds no face a detector finds (the smallest dlib finds,
+#: upsampled twice, is about 20 px; MediaPipe's likewise).
+SMALLEST_FACE_PX = 20
+
+
+def _no_face_why(res, hint: str) -> str:
+    """What follows "no face found": the faces below --min-score and a lower one to try, the photo
+    too small for any face, or ``hint`` (the detector settings not tried)."""
+    if res.n_detected:
+        return f" scoring at least --min-score ({res.n_detected} below it: try a lower --min-score)"
+    w, h = res.image_size
+    if min(w, h) < SMALLEST_FACE_PX:
+        return f" (the photo is {w}x{h} px: too small for the smallest face a detector finds, {SMALLEST_FACE_PX} px)"
+    return hint
+
+
 def _check_faces(source, faces) -> None:
     """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
     input (:class:`FitError`, nothing written) if a face's result is not finite."""
@@ -289,8 +305,7 @@ class _PhotoJob(_Tally):
             for w in res.warnings:  # of reading the photo (a transparent one), naming it
                 warning_line(w)
             if not res.faces:
-                low = "" if res.n_detected == 0 else f" scoring at least --min-score ({res.n_detected} below it)"
-                raise InputError(f"no face found{low}{self.no_face_hint}", inputs[k])
+                raise InputError(f"no face found{_no_face_why(res, self.no_face_hint)}", inputs[k])
             _check_faces(sources[k], res.faces)
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
