@@ -525,3 +525,21 @@ def test_a_run_into_a_previous_runs_folder_leaves_one_run(tmp_path, capsys):
     with pytest.raises(RuntimeError, match="interrupted"):
         report.commit_run(out, "results.json", {"faces": 1}, {"boxplots": broken}, lambda plots: {"report.md": "x"})
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # no temporary file, nothing replaced
+
+
+def test_an_output_folder_it_would_refuse_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    """A user's ``report.md`` in ``-o``: one line naming it before any fit (it came after the whole
+    evaluation, 7-9 s on a trial's folder), the file untouched."""
+    from candidefit.errors import InputError
+    from candidefit.evaluation import protocol
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the evaluation ran before the folder was checked")
+
+    monkeypatch.setattr(protocol, "run_evaluation", no_work)
+    (tmp_path / "report.md").write_text("my notes")
+    with pytest.raises(InputError) as err:
+        _run_cli(["synthetic", "--trials", "2", "-o", str(tmp_path)], capsys)
+    assert str(err.value) == (f"{tmp_path / 'report.md'}: not written by candidefit, and the output would replace "
+                              "it: remove it or write the output elsewhere")
+    assert (tmp_path / "report.md").read_text() == "my notes"

@@ -89,11 +89,13 @@ def _default_named(param: str, source: str | None):
         raise exc.named(source) from None
 
 
-def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True):
+def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True,
+             manifest: tuple[str, str] = ("results.json", "report.md")):
     """Before the run: refuse an ``-o`` that cannot take the report (a file, an unwritable folder, no
     matplotlib when it has ``plots``), load the model, cap ``--jobs`` to the usable CPUs."""
     from importlib.util import find_spec
 
+    from candidefit.evaluation.report import check_run_folder
     from candidefit.model.lookup import load_model
     from candidefit.photo.outputs import check_output_dir
     from candidefit.util.workers import capped_jobs
@@ -102,6 +104,7 @@ def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool
         if plots and find_spec("matplotlib") is None:  # first: a refused -o leaves no folder behind
             raise InputError("-o writes plots, which need matplotlib: pip install 'candidefit[plot]'")
         check_output_dir(output)
+        check_run_folder(output, *manifest)  # refused before the work, not after it
     return load_model(model), capped_jobs(jobs, "--jobs", warning_line)
 
 
@@ -253,7 +256,7 @@ def prior(seed: int = SeedOpt, jobs: int = JobsOpt, output: Path | None = Output
     """The prior study: every prior over a λ_t sweep on MUCT and synthetic faces (Pareto plot with -o)."""
     from candidefit.evaluation.prior_study import run_prior_study, study_table, write_prior_study
 
-    m, jobs = _prepare(output, model, jobs)  # --jobs checked there (capped_jobs)
+    m, jobs = _prepare(output, model, jobs, manifest=("prior_study.json", "prior_study.md"))  # --jobs: capped_jobs
     _run("prior study", lambda bar: run_prior_study(m, jobs=jobs, seed=seed, progress=bar), write_prior_study,
          output, json_out, lambda s: s, lambda s: typer.echo(study_table(s), nl=False))
 

@@ -20,7 +20,7 @@ from candidefit.util.atomic import atomic_path, cannot_write
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "write_run"]
+           "table_csv", "commit_run", "check_run_folder", "write_run"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
@@ -280,6 +280,26 @@ def records_csv(records) -> str:
 _RUN_FILES = re.compile(r"(report|prior_study)\.md|records\.csv|\w+\.png")
 
 
+def _run_set(folder: Path, manifest: str):
+    from candidefit.io.fileset import FileSet
+
+    return FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None,
+                   marks=("candidefit_version", "model_fingerprint"))
+
+
+def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report: str = "report.md") -> None:
+    """Refuse (InputError naming the file) before any work what :func:`commit_run` would refuse after
+    it: a ``manifest`` that is not candidefit's, a file it lists that changed since, a ``report`` of
+    the user's (the plots a run writes are known only after it)."""
+    from candidefit.io.fileset import listed_files
+
+    folder = Path(out_dir)
+    if folder.is_dir():
+        with _run_set(folder, manifest) as files:
+            for name in {report, *(listed_files(folder / manifest) or {})}:
+                files.check(name)
+
+
 def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mapping[str, Callable[[Path], Path]],
                texts: Callable[[dict[str, str]], dict[str, str]]) -> list[Path]:
     """Write a run's files into ``out_dir`` (made if missing) as one set
@@ -287,7 +307,6 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     path), the ``texts(plots)`` (file name -> text; plots: figure name -> file name), then the JSON
     ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
     previous run's set that this one lacks are removed, other files left. Returns the paths written."""
-    from candidefit.io.fileset import FileSet
     from candidefit.photo.outputs import write_set_file
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
@@ -297,8 +316,7 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise cannot_write(folder, exc) from None
-    with FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None,
-                 marks=("candidefit_version", "model_fingerprint")) as files:
+    with _run_set(folder, manifest) as files:
         for name, draw in figures.items():
             draw(files.temp(f"{name}.png"))
         for name, text in texts({name: f"{name}.png" for name in figures}).items():
