@@ -116,9 +116,10 @@ class FileSet:
         if name in (self.manifest, *self.previous):
             ours = listed_files(path, self.marks) is not None
             if not ours and listed_files(path, ()) is not None:
-                raise InputError(f"a manifest without {' and '.join(self.marks)} (an earlier release's, or made by "
-                                 "hand), and the output would replace it: remove it or write the output elsewhere",
-                                 path)
+                doc = json.loads(path.read_text(encoding="utf-8"))
+                missing = " and ".join(k for k in self.marks if not isinstance(doc.get(k), str))
+                raise InputError(f"a manifest without {missing} (an earlier release's, or made by hand), and the "
+                                 "output would replace it: remove it or write the output elsewhere", path)
         else:
             listed = self._listed() if listed is None else listed
             ours = name in listed
