@@ -530,6 +530,7 @@ def test_a_run_into_a_previous_runs_folder_leaves_one_run(tmp_path, capsys):
 def test_an_output_folder_it_would_refuse_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
     """A user's ``report.md`` in ``-o``: one line naming it before any fit (it came after the whole
     evaluation, 7-9 s on a trial's folder), the file untouched."""
+    pytest.importorskip("matplotlib")  # -o writes plots (without it: refused for that, first)
     from candidefit.errors import InputError
     from candidefit.evaluation import protocol
 
