@@ -240,8 +240,9 @@ def _overlay_sets(folder: Path) -> list[Path]:
     files = []
     for m in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         fs = FileSet(folder, m.name)  # refuses a JSON that is not candidefit's
-        for name in listed_files(m) or {}:
-            fs.check(name)  # refuses a file edited since
+        listed = listed_files(m) or {}
+        for name in listed:
+            fs.check(name, listed)  # refuses a file edited since
             files.append(folder / name)
         files.append(m)
     return files

@@ -48,15 +48,24 @@ def listed_files(manifest: str | Path, marks: Iterable[str] = ("candidefit_versi
     """The files a JSON manifest written by :class:`FileSet` lists (``outputs.files[*]``: name -> the
     ``sha256`` recorded, None if none); None for a missing file or one that is not such a manifest
     (without the keys ``marks``)."""
-    try:
-        doc = json.loads(Path(manifest).read_text(encoding="utf-8"))
-        files = doc["outputs"]["files"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    if not isinstance(files, list) or not all(isinstance(doc.get(k), str) for k in marks):
+    doc = _manifest_doc(manifest)
+    if doc is None or _missing_marks(doc, marks):
         return None
     return {f["name"]: f["sha256"] if isinstance(f.get("sha256"), str) else None
-            for f in files if isinstance(f, dict) and isinstance(f.get("name"), str)}
+            for f in doc["outputs"]["files"] if isinstance(f, dict) and isinstance(f.get("name"), str)}
+
+
+def _manifest_doc(path: str | Path) -> dict | None:
+    """The JSON object of ``path`` if it has an ``outputs.files`` list (None: missing, or no such object)."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        return doc if isinstance(doc["outputs"]["files"], list) else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _missing_marks(doc: dict, marks: Iterable[str]) -> list[str]:
+    return [k for k in marks if not isinstance(doc.get(k), str)]
 
 
 def _changed(path: Path, sha256: str | None) -> bool:
@@ -114,12 +123,13 @@ class FileSet:
             return
         check_not_input(path, self.inputs)
         if name in (self.manifest, *self.previous):
-            ours = listed_files(path, self.marks) is not None
-            if not ours and listed_files(path, ()) is not None:
-                doc = json.loads(path.read_text(encoding="utf-8"))
-                missing = " and ".join(k for k in self.marks if not isinstance(doc.get(k), str))
-                raise InputError(f"a manifest without {missing} (an earlier release's, or made by hand), and the "
-                                 "output would replace it: remove it or write the output elsewhere", path)
+            doc = _manifest_doc(path)
+            missing = _missing_marks(doc, self.marks) if doc is not None else []
+            if missing:
+                raise InputError(f"a manifest without {' and '.join(missing)} (an earlier release's, or made by "
+                                 "hand), and the output would replace it: remove it or write the output elsewhere",
+                                 path)
+            ours = doc is not None
         else:
             listed = self._listed() if listed is None else listed
             ours = name in listed
