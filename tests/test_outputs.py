@@ -319,6 +319,18 @@ def test_a_manifest_needs_candidefit_version_and_a_listed_file_its_bytes(einstei
                               "release's, or made by hand), and the output would replace it: remove it or write "
                               "the output elsewhere")
     assert os.listdir(foreign) == ["einstein.json"]
+    old = tmp_path / "earlier"  # an earlier release's set: the line names its files, one removal suffices
+    write_outputs(einstein_fit, old, model=model)
+    doc = json.loads((old / "einstein.json").read_text())
+    del doc["candidefit_version"]
+    (old / "einstein.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError) as err:
+        write_outputs(einstein_fit, old, model=model)
+    assert str(err.value).endswith(": remove it and the files it lists (einstein_overlay.png, einstein_face0.obj, "
+                                   "einstein_face0.ply) or write the output elsewhere")
+    for name in ("einstein.json", *(f["name"] for f in doc["outputs"]["files"])):
+        (old / name).unlink()
+    assert len(check_set(Path(write_outputs(einstein_fit, old, model=model)["outputs"]["json"]))) == 3
     for edited in ("einstein_overlay.png", "einstein_face1.obj"):  # replaced by the set / removed as stale
         out = tmp_path / edited
         write_outputs(two, out, model=model)

@@ -51,6 +51,10 @@ def listed_files(manifest: str | Path, marks: Iterable[str] = ("candidefit_versi
     doc = _manifest_doc(manifest)
     if doc is None or _missing_marks(doc, marks):
         return None
+    return _listing(doc)
+
+
+def _listing(doc: dict) -> dict[str, str | None]:
     return {f["name"]: f["sha256"] if isinstance(f.get("sha256"), str) else None
             for f in doc["outputs"]["files"] if isinstance(f, dict) and isinstance(f.get("name"), str)}
 
@@ -127,8 +131,8 @@ class FileSet:
             missing = _missing_marks(doc, self.marks) if doc is not None else []
             if missing:
                 raise InputError(f"a manifest without {' and '.join(missing)} (an earlier release's, or made by "
-                                 "hand), and the output would replace it: remove it or write the output elsewhere",
-                                 path)
+                                 f"hand), and the output would replace it: remove it{self._its_files(doc)} or "
+                                 "write the output elsewhere", path)
             ours = doc is not None
         else:
             listed = self._listed() if listed is None else listed
@@ -139,6 +143,12 @@ class FileSet:
         if not ours:
             raise InputError("not written by candidefit, and the output would replace it: remove it or write the "
                              "output elsewhere", path)
+
+    def _its_files(self, doc: dict) -> str:
+        """`` and the files it lists (a, b)``: those of a manifest ``doc`` that are in the folder."""
+        names = [n for n in _listing(doc) if os.sep not in n and os.path.lexists(self.folder / n)]
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        return f" and the files it lists ({shown})" if names else ""
 
     def _listed(self) -> dict[str, str | None]:
         """The names the set's manifests (its own and the ``previous``) list, with their ``sha256``."""
