@@ -26,6 +26,7 @@ from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoCh
 from candidefit.batch.work import BatchConfig, WorkerState
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
+from candidefit.util.atomic import TMP_PREFIX
 
 #: Columns that hold times (they differ between runs; every other column must not).
 TIMES = ("t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s")
@@ -205,10 +206,16 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
     assert _wait_no_children(before)
 
     calls = []
+    ended = subprocess.Popen(["true"])
+    ended.wait()
+    dead = ended.pid
+    left = tmp_path / "b" / "_overlays" / "x" / f"{TMP_PREFIX}{dead}-abc.png"  # a killed worker's file
 
     def interrupt(done, total):
         calls.append(done)
         if done > 0:
+            left.parent.mkdir(parents=True)
+            left.write_bytes(b"half")
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -216,6 +223,8 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
                   hooks=batch.BatchHooks(warn=lambda _m: None, progress=interrupt))
     assert _wait_no_children(before)
     assert len(list((tmp_path / "b").glob("input=*/part-*.parquet"))) == 1
+    assert not left.exists()  # removed when the interruption ended the run
+    left.parent.rmdir()
     s = batch.run([muct_slice], tmp_path / "b", BatchConfig(chunk_size=45), scheduler=scheduler, model=model,
                   hooks=batch.BatchHooks(warn=lambda _m: None))
     assert (s.units_run, s.faces) == (2, 90)

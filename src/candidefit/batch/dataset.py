@@ -188,9 +188,10 @@ def write_partition(out: Path, key: str, data: bytes) -> Path:
 
 
 def remove_stale(out: Path) -> None:
-    """Remove the temporary files of killed runs (their processes ended) in ``out`` and its partitions."""
+    """Remove the temporary files of killed runs (their processes ended) in ``out``, its partitions
+    and its overlay folders."""
     remove_stale_temp_files(out)
-    for d in Path(out).glob("input=*"):
+    for d in [*Path(out).glob("input=*"), *Path(out).glob(f"{OVERLAYS}/*")]:
         remove_stale_temp_files(d)
 
 

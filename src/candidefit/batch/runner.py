@@ -309,6 +309,8 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
             folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
             _run_dataset(job, units, folders, resume, retry_failed, summary)
     except KeyboardInterrupt as exc:
+        with suppress(OSError):  # the workers have ended: their unfinished files go
+            dataset.remove_stale(out)
         if hooks.interrupted is not None:
             hooks.interrupted(_interrupted(summary, job, exc, t0))
         raise
