@@ -420,7 +420,8 @@ def test_a_photo_whose_faces_score_too_low_names_the_flag(in_process, shared_dir
     photo = shared_dir / "images" / "obama.jpg"
     rc, err = _main(capsys, str(photo), "-o", str(tmp_path / "o"), "--min-score", "100", "--no-progress")
     line = _one_error_line(err)
-    assert rc == 2 and line == f"candidefit: error: {photo}: no face found scoring at least --min-score (1 below it)"
+    assert rc == 2 and line == (f"candidefit: error: {photo}: no face found scoring at least --min-score (1 below "
+                                "it: try a lower --min-score)")
     assert "at least min_score (" in candidefit.batch.read(tmp_path / "o").error[0]
 
 

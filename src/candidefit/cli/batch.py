@@ -42,7 +42,7 @@ __all__ = ["batch"]
 
 #: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
 _FLAG_WORDS = {"resume=False": "--restart", "(image_size)": "(--image-size)", ": max_pixels ": ": --max-pixels ",
-               "at least min_score (": "at least --min-score ("}
+               "at least min_score (": "at least --min-score (", "a lower min_score)": "a lower --min-score)"}
 
 
 def _flagged(message: str) -> str:
