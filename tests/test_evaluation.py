@@ -433,34 +433,6 @@ def test_an_interrupted_parallel_run_terminates_its_workers(model):
     assert multiprocessing.active_children() == []
 
 
-@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
-def test_signals_are_held_back_while_workers_are_forked(name):
-    """Inside the block a SIGINT or SIGTERM only is noted (no KeyboardInterrupt inside fork
-    handlers); it is delivered, by the handler in place before, when the block ends."""
-    import signal
-
-    from candidefit.util.signals import Interrupted, signals_raise
-    from candidefit.util.workers import _signals_deferred_while_forking
-
-    signum = getattr(signal, name)
-    reached_end = False
-    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
-    try:
-        with signals_raise():
-            handler = signal.getsignal(signum)
-            with pytest.raises(Interrupted) as exc, _signals_deferred_while_forking():
-                signal.raise_signal(signum)
-                reached_end = True
-            assert signal.getsignal(signum) is handler  # restored
-        assert reached_end and exc.value.signum == signum
-        with pytest.raises(KeyboardInterrupt):  # outside signals_raise: Python's default SIGINT handler
-            with _signals_deferred_while_forking():
-                signal.raise_signal(signal.SIGINT)
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
-    finally:
-        signal.signal(signal.SIGINT, before)
-
-
 def _die(worker, task):
     import os
 

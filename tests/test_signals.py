@@ -220,3 +220,33 @@ def test_quiet_forks_leave_the_signals_to_the_parent():
             reached = True  # held back: the block goes on
     assert reached
     assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_quiet_forks_hold_the_parents_signals_back(name):
+    """Inside the block a SIGINT or SIGTERM only is noted (no KeyboardInterrupt inside fork
+    handlers); it is delivered, by the handler in place before, when the block ends."""
+    import signal
+
+    from candidefit.util.signals import Interrupted, quiet_forks, signals_raise
+
+    signum = getattr(signal, name)
+    reached_end = False
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # even if started with SIGINT ignored
+    try:
+        with signals_raise():
+            handler = signal.getsignal(signum)
+            with pytest.raises(Interrupted) as exc, quiet_forks():
+                signal.raise_signal(signum)
+                reached_end = True
+            assert signal.getsignal(signum) is handler  # restored
+        assert reached_end and exc.value.signum == signum
+        reached_end = False
+        with pytest.raises(KeyboardInterrupt):  # outside signals_raise: Python's default SIGINT handler
+            with quiet_forks():
+                signal.raise_signal(signal.SIGINT)
+                reached_end = True
+        assert reached_end
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -8,7 +8,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 
 __all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred", "quiet_forks"]
 
@@ -190,15 +190,42 @@ os.register_at_fork(after_in_child=_after_fork_in_child)
 
 @contextmanager
 def quiet_forks() -> Iterator[None]:
-    """Processes forked while inside (a Dask cluster's workers) ignore SIGINT and take SIGTERM's
-    default action, with no wake-up fd: a Ctrl-C or a SIGTERM to the process group is the parent's
-    to handle, without a worker's traceback. Inside :func:`signals_raise` the parent's own signals
-    are held back meanwhile and raised on leaving (:func:`signals_deferred`)."""
+    """Processes forked while inside (a Dask cluster's or a :class:`~candidefit.util.workers.WorkerPool`'s
+    workers) ignore SIGINT and take SIGTERM's default action, with no wake-up fd: a Ctrl-C or a SIGTERM
+    to the process group is the parent's to handle, without a worker's traceback. The parent's own
+    SIGINT/SIGTERM are held back meanwhile (a signal inside the fork handlers would leave the logging
+    lock taken) and delivered on leaving: raised inside :func:`signals_raise`, else given to the
+    handler in place (main thread only)."""
     global _quiet
-    raising = _in_main_thread() and isinstance(signal.getsignal(signal.SIGINT), _RaisingHandler)
     _quiet += 1
     try:
-        with signals_deferred() if raising else nullcontext():
+        with _held_back():
             yield
     finally:
         _quiet -= 1
+
+
+@contextmanager
+def _held_back() -> Iterator[None]:
+    """SIGINT and SIGTERM held back in the block and the first delivered on leaving (main thread)."""
+    if not _in_main_thread():
+        yield
+        return
+    if isinstance(signal.getsignal(signal.SIGINT), _RaisingHandler):
+        with signals_deferred():
+            yield
+        return
+    received: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: received.append(signum))
+                for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if received:  # delivered now, as the handler in place before would have
+            handler = previous[signal.Signals(received[0])]
+            if callable(handler):  # called, not re-raised: one signal, one call
+                handler(received[0], None)
+            else:
+                signal.raise_signal(received[0])

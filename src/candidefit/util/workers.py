@@ -11,10 +11,10 @@ import weakref
 from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
 from typing import Any
 
 from candidefit.errors import CandidefitError, whole_number
+from candidefit.util.signals import quiet_forks
 
 __all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "usable_cpus",
            "chunk_size_for"]
@@ -170,7 +170,7 @@ class WorkerPool:
             initargs=(box, barrier, list(warnings.filters), controller))
         self._finalizer = weakref.finalize(self, _shutdown_in_owner, self._ex, os.getpid())
         try:
-            with _signals_deferred_while_forking():  # the workers are forked in here (at the first submit)
+            with quiet_forks():  # the workers are forked in here (at the first submit)
                 started = self._submit_each(warm_up)
             #: The workers' process ids.
             self.pids = tuple(sorted(pid for pid, _ in self._results_of_each(started)))
@@ -278,32 +278,6 @@ def _shutdown_in_owner(ex: ProcessPoolExecutor, owner_pid: int) -> None:
     collection in any thread could not always do); in a forked copy of the owner, nothing."""
     if os.getpid() == owner_pid:
         ex.shutdown(wait=False, cancel_futures=True)
-
-
-@contextmanager
-def _signals_deferred_while_forking():
-    """Hold SIGINT and SIGTERM back while the block forks workers, then deliver the first (a signal
-    inside the fork handlers would leave the logging lock taken; main thread only)."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: received.append(signum))
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        if received:  # deliver it now, as the handler in place before would have
-            handler = previous[signal.Signals(received[0])]
-            if callable(handler):  # called, not re-raised: one signal, one call (signals_raise's watchdog)
-                handler(received[0], None)
-            else:
-                signal.raise_signal(received[0])
 
 
 def _terminate_workers(ex: ProcessPoolExecutor) -> None:
