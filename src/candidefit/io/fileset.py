@@ -128,8 +128,7 @@ class FileSet:
         check_not_input(path, self.inputs)
         if name in (self.manifest, *self.previous):
             doc = _manifest_doc(path)
-            missing = _missing_marks(doc, self.marks) if doc is not None else []
-            if missing:
+            if doc is not None and (missing := _missing_marks(doc, self.marks)):
                 raise InputError(f"a manifest without {' and '.join(missing)} (an earlier release's, or made by "
                                  f"hand), and the output would replace it: remove it{self._its_files(doc)} or "
                                  "write the output elsewhere", path)
