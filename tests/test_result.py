@@ -379,6 +379,10 @@ def test_from_dict_bad_input(model, fits):
         FitResult.from_dict({**d, "warnings": ["nope: a warning of no known kind"]}, model)
     with pytest.raises(InputError, match="face 1 asked for, but the result has 1 face"):
         FitResult.from_dict({"faces": [d]}, model, face=1)
+    with pytest.raises(InputError, match="^the result has 2 faces: say which with face=0 to 1$"):
+        FitResult.from_dict({"faces": [d, d]}, model)  # never face 0 without a word
+    assert FitResult.from_dict({"faces": [d, d]}, model, face=-1).to_dict() == d
+    assert FitResult.from_dict({"faces": [d]}, model).to_dict() == d
     with pytest.raises(InputError, match="must be a mapping"):
         FitResult.from_dict([d], model)
     with pytest.raises(InputError, match="^bad value in the result's shape: could not convert string to float") as e:

@@ -313,8 +313,9 @@ class FitResult:
         })
 
     @classmethod
-    def from_dict(cls, d: Mapping, model: CandideModel | None = None, face: int = 0) -> FitResult:
-        """Reload a result from :meth:`to_dict`, or face ``face`` of a ``NAME.json`` of ``candidefit fit``.
+    def from_dict(cls, d: Mapping, model: CandideModel | None = None, face: int | None = None) -> FitResult:
+        """Reload a result from :meth:`to_dict`, or face ``face`` of a ``NAME.json`` of ``candidefit fit``
+        (None: its one face; an error if it has several).
 
         The mesh ``v̂`` is rebuilt from ``model`` (default :func:`candidefit.model.lookup.load_model`;
         its units and fingerprint must be the file's), ``None`` (a non-finite value) becomes NaN;
@@ -324,7 +325,8 @@ class FitResult:
         Raises
         ------
         InputError
-            A missing key, a bad value, a face index out of range, another model (naming the key).
+            A missing key, a bad value, a face index out of range or not given for several faces,
+            another model (naming the key).
         """
         from candidefit.model.lookup import given_model
 
@@ -341,16 +343,18 @@ class FitResult:
 
 # --- from_dict helpers ------------------------------------------------------------------------
 
-def _face_dict(d: Any, face: int) -> Mapping:
+def _face_dict(d: Any, face: int | None) -> Mapping:
     if not isinstance(d, Mapping):
         raise InputError(f"d must be a mapping (a result's JSON object), got {type(d).__name__}", param="d")
     if "faces" not in d:
         return d
     faces = d["faces"]
-    if not isinstance(faces, list) or not -len(faces) <= face < len(faces):
-        n = len(faces) if isinstance(faces, list) else 0
-        raise InputError(f"face {face} asked for, but the result has {n} face(s)", param="face")
-    return faces[face]
+    n = len(faces) if isinstance(faces, list) else 0
+    if face is None and n > 1:
+        raise InputError(f"the result has {n} faces: say which with face=0 to {n - 1}", param="face")
+    if not -n <= (face or 0) < n:
+        raise InputError(f"face {face or 0} asked for, but the result has {n} face(s)", param="face")
+    return faces[face or 0]
 
 
 def _floats(values: Any, shape: tuple | None = None, name: str = "") -> np.ndarray:
