@@ -105,7 +105,10 @@ def test_parameters_by_short_id_recover_the_truth(model, exact):
     # a FAP unit by id, with a space, and by its full name; all the same entry
     fap = model.animation_unit_ids.index("FAP3")
     name = model.animation_unit_names[fap]
-    assert p["FAP3"] == p["FAP 3"] == p[name] == exact.parameters.a[fap]
+    assert p["FAP3"] == p["FAP 3"] == p[name] == p["open_jaw"] == exact.parameters.a[fap]
+    jaw = model.animation_unit_ids.index("AUV11")  # the name alone, without id and parenthesis
+    assert p["Jaw drop"] == p["jaw  drop"] == p["AUV11 Jaw drop (AU26/27)"] == exact.parameters.a[jaw]
+    assert "lip" not in p and "Jaw" not in p  # a part of a name is not a name
     assert p["FAP3"] == pytest.approx(0.0, abs=1e-3)  # not in the true expression
     assert "AUV11" in p and "head height" in p and "AUV999" not in p
     # a shape unit by its short id (as the tables' columns name it) and by its name: the same entry

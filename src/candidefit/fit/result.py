@@ -38,8 +38,8 @@ MORPH_GLB = "morph.glb"
 class FitParameters:
     """The fitted ``s`` (shape) and ``a`` (animation) of ``v̂ = v̄ + S·s + A·a`` (Eq. 1).
 
-    Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["FAP 3"]``,
-    ``parameters["SU0"]``, case and white space ignored). ``estimated_*`` and ``non_estimable_*``
+    Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["Jaw drop"]``,
+    ``parameters["FAP 3"]``, ``parameters["SU0"]``, case and white space ignored). ``estimated_*`` and ``non_estimable_*``
     are unit indices (estimated; not estimated: not estimable, not the method's, or tied),
     ``*_subsets`` the subsets ``U_k`` used,
     ``model_fingerprint`` the fitted model's (None when not known); ``se`` the standard error of

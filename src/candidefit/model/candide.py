@@ -207,13 +207,26 @@ def _norm(name: str) -> str:
     return re.sub(r"[\s,]+", " ", name).strip().lower()
 
 
+def _plain(name: str, short_id: str) -> str:
+    """A unit's name without its short id and parenthesis: ``AUV11 Jaw drop (AU26/27)`` -> ``jaw drop``."""
+    name = re.sub(r"\s*\([^)]*\)\s*$", "", _norm(name))
+    words = name.split(" ")
+    for k in (1, 2):
+        if "".join(words[:k]) == _norm(short_id).replace(" ", "") and len(words) > k:
+            return " ".join(words[k:])
+    return name
+
+
 def lookup_unit(name, names, ids, what, path=None) -> int:
-    """Index of the unit ``name`` (its short id such as ``AUV11`` / ``FAP 3``, or its full name;
-    case and spaces ignored) in ``ids`` or ``names``; InputError naming it (and ``path``) if none."""
+    """Index of the unit ``name`` (its short id such as ``AUV11`` / ``FAP 3``, its full name, or its
+    name alone, ``Jaw drop``, where no other unit has it; case and spaces ignored) in ``ids`` or
+    ``names``; InputError naming it (and ``path``) if none."""
     key = _norm(name)
-    for seq in (ids, names):
+    plain = [_plain(n, i) for n, i in zip(names, ids)] if len(ids) == len(names) else []
+    for seq in (ids, names, plain):
         for i, n in enumerate(seq):
-            if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
+            if (_norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", "")) and (
+                    seq is not plain or plain.count(n) == 1):
                 return i
     raise InputError(f"unknown {what} {name!r} (the model has {len(names)} {what}s"
                      + (f": {', '.join(ids[:6])}{', ...' if len(ids) > 6 else ''})" if ids else ")"), path)
