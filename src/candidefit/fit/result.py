@@ -39,8 +39,8 @@ class FitParameters:
     """The fitted ``s`` (shape) and ``a`` (animation) of ``v̂ = v̄ + S·s + A·a`` (Eq. 1).
 
     Indexable by unit name or short id (``parameters["AUV11"]``, ``parameters["Jaw drop"]``,
-    ``parameters["FAP 3"]``, ``parameters["SU0"]``, case and white space ignored). ``estimated_*`` and ``non_estimable_*``
-    are unit indices (estimated; not estimated: not estimable, not the method's, or tied),
+    ``parameters["FAP 3"]``, ``parameters["SU0"]``, case and white space ignored). ``estimated_*``
+    and ``non_estimable_*`` are unit indices (estimated; not estimated: not estimable, not the method's, or tied),
     ``*_subsets`` the subsets ``U_k`` used,
     ``model_fingerprint`` the fitted model's (None when not known); ``se`` the standard error of
     every unit ``[s, a]`` (NaN: not estimated; None: not known; :mod:`candidefit.fit.uncertainty`),

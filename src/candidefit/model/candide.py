@@ -222,7 +222,7 @@ def lookup_unit(name, names, ids, what, path=None) -> int:
     name alone, ``Jaw drop``, where no other unit has it; case and spaces ignored) in ``ids`` or
     ``names``; InputError naming it (and ``path``) if none."""
     key = _norm(name)
-    plain = [_plain(n, i) for n, i in zip(names, ids)] if len(ids) == len(names) else []
+    plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
     for seq in (ids, names, plain):
         for i, n in enumerate(seq):
             if (_norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", "")) and (
