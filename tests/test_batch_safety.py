@@ -515,7 +515,9 @@ def test_retry_failed_refits_a_failed_photo_fixed_since(in_process, shared_dir, 
     assert rc == 2 and len(in_process) == 1 and "truncated" in err, err  # nothing fitted
     photo.write_bytes(good)
     rc, err = _main(capsys, *args)
-    assert rc == 2 and f"({photo}: 20000 bytes then, {len(good)} now)" in _one_error_line(err), err
+    line = _one_error_line(err)
+    assert rc == 2 and f"({photo}: 20000 bytes then, {len(good)} now)" in line, err
+    assert "of the old input; refit them with --retry-failed (they failed), start again with --restart" in line
     rc, err = _main(capsys, *args, "--retry-failed")
     assert rc == 0 and len(in_process) == 2, err
     df = candidefit.batch.read(out)
@@ -523,7 +525,9 @@ def test_retry_failed_refits_a_failed_photo_fixed_since(in_process, shared_dir, 
     photo.write_bytes(good + b"\0")  # changed again, and its rows are of the old photo now
     before = _tree(out)
     rc, err = _main(capsys, *args, "--retry-failed")
-    assert rc == 2 and f"({photo}: {len(good)} bytes then, {len(good) + 1} now)" in _one_error_line(err), err
+    line = _one_error_line(err)
+    assert rc == 2 and f"({photo}: {len(good)} bytes then, {len(good) + 1} now)" in line, err
+    assert "of the old input; start again with --restart" in line  # --retry-failed would not refit it
     assert len(in_process) == 2 and _tree(out) == before
 
 

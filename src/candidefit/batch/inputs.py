@@ -95,10 +95,11 @@ def _differences(old: dict, new: dict) -> Iterator[tuple[str, str]]:
 
 
 def check_unchanged(previous: dict | None, now: dict[str, dict],
-                    refitted: Callable[[str], bool] = lambda path: False) -> None:
+                    refitted: Callable[[str], bool] = lambda path: False, retry_failed: bool = True) -> None:
     """Refuse (InputError naming the input and the change) a resume whose inputs changed since
-    ``previous`` (the manifest's ``inputs``; None: nothing checked), but a file whose units are all
-    ``refitted`` (a file added or removed changes the plan: always refused)."""
+    ``previous`` (the manifest's ``inputs``; None: nothing checked), but a file whose failed units
+    are all ``refitted`` with ``retry_failed`` (a file added or removed changes the plan: always
+    refused; without ``retry_failed`` the line says it would refit them)."""
     if not isinstance(previous, dict):
         return
     for name, entry in now.items():
@@ -106,7 +107,10 @@ def check_unchanged(previous: dict | None, now: dict[str, dict],
         if not isinstance(old, dict) or not isinstance(old.get("files"), dict):
             continue
         for path, how in _differences(old["files"], entry["files"]):
-            if how in ("added", "removed") or not refitted(path):
+            planned = how not in ("added", "removed") and refitted(path)
+            if not (planned and retry_failed):
                 what = how if path == entry["source"] else f"{path}: {how}"
+                retry = "refit them with retry_failed=True (they failed), " if planned else ""
                 raise InputError(f"changed since the dataset was made ({what}): its rows there are of the old "
-                                 "input; start again with resume=False, or use another output folder", entry["source"])
+                                 f"input; {retry}start again with resume=False, or use another output folder",
+                                 entry["source"])

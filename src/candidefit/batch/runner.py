@@ -389,8 +389,8 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     records = record_inputs(units, previous.get("inputs") if previous is not None else None, folders)
     if previous is not None:
         units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
-        retried = _retried(units, previous["units"], out) if retry_failed else (lambda path: False)
-        check_unchanged(previous.get("inputs"), records, retried)  # no stale rows beside new ones
+        retried = _retried(units, previous["units"], out)
+        check_unchanged(previous.get("inputs"), records, retried, retry_failed)  # no stale rows beside new ones
     dataset.remove_stale(out)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
     on_disk = dataset.done_keys(out)
