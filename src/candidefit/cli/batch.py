@@ -41,8 +41,9 @@ from candidefit.errors import InputError
 __all__ = ["batch"]
 
 #: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
-_FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)", ": max_pixels ": ": --max-pixels ",
-               "at least min_score (": "at least --min-score (", "a lower min_score)": "a lower --min-score)"}
+_FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
+               ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
+               "a lower min_score)": "a lower --min-score)"}
 
 
 def _flagged(message: str) -> str:
