@@ -92,6 +92,10 @@ def test_a_bad_face_is_its_error_and_the_workers_stay(model, faces):
         assert len(fitter.fit_many(bad[:20])) == 20
         with pytest.raises(InputError, match="jobs must be"):
             fitter.fit_many(bad, jobs=0)
+        with pytest.raises(InputError, match=r"^batch must hold one landmark array per face, got one \(68, 2\) "
+                                             r"array: pass \[landmarks\] for one face$") as exc:
+            fitter.fit_many(lms[0])
+        assert exc.value.param == "batch"
         with pytest.raises(InputError, match="jobs must be"):
             fitter.start_workers(True)
         first = pool.pids

@@ -386,6 +386,9 @@ class Fitter:
         """
         from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
 
+        if isinstance(batch, np.ndarray) and batch.ndim == 2:  # one face's array: its rows are no faces
+            raise InputError(f"batch must hold one landmark array per face, got one {batch.shape} array: "
+                             "pass [landmarks] for one face", param="batch")
         jobs = None if jobs is None else capped_jobs(jobs)
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
