@@ -462,16 +462,20 @@ def test_a_face_of_a_few_pixels_carries_a_warning(model, f10, shrink, warned):
                                     "far; landmarks in other units than pixels?")
 
 
-def test_degenerate_geometry_messages_name_the_check(model, f10):
+def test_degenerate_geometry_messages_say_why(model, f10):
     line = f10.copy()
     line[:, 1] = 100.0
     e = _refused("landmarks", "one line", line, "ibug68", model)
-    assert "check 'collinear'" in str(e)
+    assert "the second singular value of the centred points is" in str(e)
     # one far point makes the others look like a dot: the message names that point
     outlier = (f10 - f10.mean(0)) * 1e-3
     outlier[30] = [9e5, 9e5]
     e = _refused("landmarks", "landmark 30 at", outlier, "ibug68", model)
-    assert "degenerate" in str(e) and "check 'collinear'" in str(e)
+    assert "degenerate" in str(e) and "check '" not in str(e)
+    # every point infinite: the first ten named, and how many more
+    e = _refused("landmarks", "infinite", np.full((68, 2), np.inf), "ibug68", model)
+    assert str(e).endswith("point(s) [0, 1, 2, 3, 4, 5, 6, 7, 8, 9] and 58 more are infinite")
+    _refused("landmarks", r"are they pixels, and distinct points\?", np.zeros((68, 2)), "ibug68", model)
 
 
 @pytest.mark.parametrize("dtype, what", [

@@ -513,7 +513,7 @@ def test_validation_fast_paths_refuse_what_the_full_checks_refuse(model):
         sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
         assert (sv[1] <= 1e-6 * sv[0]) == refused
         if refused:
-            with pytest.raises(InputError, match="collinear"):
+            with pytest.raises(InputError, match="one line|degenerate"):
                 fitter_module._check_spread(pts, idx)
         else:
             assert fitter_module._check_spread(pts, idx) == pytest.approx(float(np.sqrt(

@@ -79,14 +79,20 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
         return f_all
     if np.any(np.isinf(f_all)):
         bad = np.flatnonzero(np.any(np.isinf(f_all), axis=1))
-        raise InputError(f"landmark coordinates must be finite; point(s) {bad.tolist()} are infinite",
+        raise InputError(f"landmark coordinates must be finite; point(s) {_some(bad)} are infinite",
                          param="landmarks")
     big = np.abs(np.nan_to_num(f_all)) > COORDINATE_MAX_PX
     if big.any():
         bad = np.flatnonzero(big.any(axis=1))
         raise InputError(f"landmark coordinates must lie within ±{COORDINATE_MAX_PX:g} px; point(s) "
-                         f"{bad.tolist()[:10]} reach {np.abs(np.nan_to_num(f_all)).max():.3g} px", param="landmarks")
+                         f"{_some(bad)} reach {np.abs(np.nan_to_num(f_all)).max():.3g} px", param="landmarks")
     return f_all
+
+
+def _some(indices: np.ndarray, most: int = 10) -> str:
+    """``[0, 1, 2]``, or the first ``most`` and how many more: ``[0, …, 9] and 58 more``."""
+    shown = indices.tolist()[:most]
+    return f"{shown}" + (f" and {len(indices) - most} more" if len(indices) > most else "")
 
 
 def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
@@ -99,7 +105,7 @@ def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
     if not rho >= need:
         raise InputError(f"the feature points span only {rho:.3g} px (RMS radius about their centroid); "
                          f"at least {need:.3g} px is needed for coordinates up to {np.abs(f).max():.3g} px "
-                         "(check 'spread': are they in pixels?)", param="landmarks")
+                         "(are they pixels, and distinct points?)", param="landmarks")
     c = centred / rho
     # the usual case first: the 2x2 scatter's eigenvalues are the squared singular values; its
     # rounding error (~1e-16 of the largest) cannot move a ratio this far above 1e-6 to below it
@@ -118,9 +124,9 @@ def _check_spread(f: np.ndarray, indices: np.ndarray) -> float:
         if sv_rest[1] > 1e-6 * sv_rest[0]:
             raise InputError(f"landmark {int(indices[k])} at ({f[k, 0]:.4g}, {f[k, 1]:.4g}) lies {d[k]:.3g} px "
                              f"from the others, whose spread is {sv_rest[0] / math.sqrt(len(rest)):.3g} px; "
-                             "the points are degenerate (check 'collinear': the second singular value of the "
+                             "the points are degenerate (the second singular value of the "
                              f"centred points is {sv[1] / sv[0]:.1e} of the first)", param="landmarks")
-        raise InputError("the feature points lie on one line (check 'collinear': the second singular value of "
+        raise InputError("the feature points lie on one line (the second singular value of "
                          f"the centred points is {sv[1] / sv[0]:.1e} of the first, limit 1e-6); no camera can "
                          "be estimated", param="landmarks")
     return rho
