@@ -250,3 +250,28 @@ def test_quiet_forks_hold_the_parents_signals_back(name):
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_a_signal_inside_a_finalizer_is_raised_after_it():
+    """A SIGTERM that arrives while a ``__del__`` runs is raised once the finalizer is done: raised
+    inside it, Python prints "Exception ignored in ... __del__" and the signal is lost (seen at the
+    end of a fit, in llvmlite's finalizer)."""
+    import gc
+    import signal
+
+    from candidefit.util.signals import Interrupted, signals_raise
+
+    done = []
+
+    class Finalized:
+        def __del__(self):
+            signal.raise_signal(signal.SIGTERM)
+            done.extend(range(1000))  # a few bytecodes after the signal, still in the finalizer
+            done.append("end")
+
+    with pytest.raises(Interrupted) as exc, signals_raise():
+        x = Finalized()
+        del x
+        gc.collect()
+        time.sleep(5)  # the signal comes back within 0.1 s
+    assert exc.value.signum == signal.SIGTERM and done[-1] == "end"

@@ -40,8 +40,13 @@ class _RaisingHandler:
         self.depth = 0
         self.pending: int | None = None
         self.calls = 0  # signals handled (the watchdog's count of those that reached Python)
+        self.resend: int | None = None  # a signal that came during a finalizer, for the watchdog to send again
 
-    def __call__(self, signum, frame):  # noqa: ARG002 - signal handler API
+    def __call__(self, signum, frame):
+        if _in_finalizer(frame):  # raised there it would be "ignored" (printed, and the signal lost):
+            self.resend = int(signum)  # the watchdog sends it again in a moment
+            self.calls += 1
+            return
         self.calls += 1
         if self.depth and self.pending is None:
             self.pending = int(signum)
@@ -51,6 +56,15 @@ class _RaisingHandler:
 
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _in_finalizer(frame) -> bool:
+    """Whether ``frame`` runs inside a ``__del__`` (a garbage collection's finalizer)."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _in_main_thread() -> bool:
@@ -111,6 +125,10 @@ class _Watchdog:
                         self._on_stuck(signum)
                     os._exit(128 + signum)
                 time.sleep(0.05)
+            if self._handler.resend is not None and not self._closed:
+                time.sleep(0.02)  # the finalizer is done by then (else it comes back here)
+                signum, self._handler.resend = self._handler.resend, None
+                signal.pthread_kill(threading.main_thread().ident or 0, signum)
 
     def close(self) -> None:
         self._closed = True  # nothing to watch any more (a signal now reaches the handler, or the restored one)
