@@ -8,6 +8,7 @@ Every test asserts the property the issue asks for: one ``candidefit: error:`` l
 
 from __future__ import annotations
 
+import shutil
 import socket
 import threading
 import time
@@ -866,6 +867,17 @@ def test_the_output_folder_inside_an_input_folder_is_not_an_input(shared_dir, tm
     for out in (folder / "out", "photos/out"):
         units = plan_units([folder], BatchConfig(out=str(out)), lambda _m: None)
         assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
+    # -o the photo folder itself: the dataset's entries there are neither inputs nor skipped files
+    shutil.rmtree(folder / "out")
+    for entry in ("_manifest.json", "_lock", "input=photos-1/part-00000.parquet", "_overlays/photos-1/a.json",
+                  "notes.txt"):
+        (folder / entry).parent.mkdir(parents=True, exist_ok=True)
+        (folder / entry).write_text("x")
+    warned: list[str] = []
+    units = plan_units([folder], BatchConfig(out=str(folder)), warned.append)
+    assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
+    assert warned == [f"{folder}: skipped 1 file (not a photo or video by its extension, or candidefit's "
+                      "NAME_overlay.png): notes.txt"]
 
 
 def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_path, capsys):

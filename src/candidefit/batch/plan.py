@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterable, Sequence
 from itertools import groupby
 from pathlib import Path
 
+from candidefit.batch.dataset import LOCK, MANIFEST, OVERLAYS
 from candidefit.batch.units import (
     FailedInput,
     LandmarkFile,
@@ -55,14 +56,21 @@ def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[st
     others: list[str] = []
     skip = os.path.realpath(out)
     for root, dirs, files in os.walk(folder):
-        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and os.path.realpath(os.path.join(root, d)) != skip)
+        ours = _dataset_entry if os.path.realpath(root) == skip else (lambda name: False)  # -o the folder itself
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and not ours(d)
+                         and os.path.realpath(os.path.join(root, d)) != skip)
         for name in sorted(files):
-            if name.startswith("."):
+            if name.startswith(".") or ours(name):
                 continue
             path = os.path.join(root, name)
             photo = is_image_name(name) and not is_output_image(name)
             (photos if photo else videos if is_video_name(name) else others).append(path)
     return photos, videos, [os.path.relpath(p, folder) for p in others]
+
+
+def _dataset_entry(name: str) -> bool:
+    """Whether ``name`` in a batch's output folder is one of the dataset's own entries."""
+    return name in (MANIFEST, LOCK, OVERLAYS) or name.startswith("input=")
 
 
 def _photo_beside(path: Path) -> str | None:
