@@ -736,7 +736,7 @@ def test_cli_track_identity_needing_more_frames_than_tracked_warns(shared_dir, t
     assert doc["shape"] is None and doc["warnings"] == [message]
     from candidefit import __version__
 
-    assert doc["candidefit_version"] == __version__  # what made it
+    assert doc["candidefit_version"] == __version__ and next(iter(doc)) == "candidefit_version"  # what made it, first
     # docs/formats.md's "Track manifest" names every key of the manifest
     text = (Path(__file__).parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
     section = text[text.index("### Track manifest"):text.index("## OpenFace CSV")]

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit._version import __version__
+from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
@@ -154,15 +154,14 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``settings``, ``candidefit_version``, fingerprint, options, frame counts, ``complete``,
+        """JSON-able summary: ``candidefit_version``, ``settings``, fingerprint, options, frame counts, ``complete``,
         ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
         ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
         :func:`candidefit.photo.rows.frame_warnings`).
         """
         n = self.n_frames
         fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
-        return to_jsonable({**self.settings, "candidefit_version": __version__,
-                       "model_fingerprint": self.model_fingerprint,
+        return to_jsonable(versioned({**self.settings, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
                        "complete": self.complete,
@@ -177,7 +176,7 @@ class TrackResult:
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
                        "shape": self.shape_dict(),
-                       "outputs": self.files, "warnings": self.warnings})
+                       "outputs": self.files, "warnings": self.warnings}))
 
     def shape_dict(self) -> dict[str, float] | None:
         """The shared shape parameters by unit name (None before the shape settled)."""
