@@ -588,7 +588,7 @@ class _TrackWriter:
             files["json"] = str(out_dir / target.manifest)
             from candidefit.util.paths import stored_path
 
-            doc = {"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()}
+            doc = versioned({"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()})
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
