@@ -548,3 +548,34 @@ def test_the_nine_images_through_the_photo_path_with_their_mat_pose(model):
     if "mediapipe" in out["detectors"]:
         mp = out["detectors"]["mediapipe"]
         assert mp["posed"] == 9 and mp["geodesic_median_deg"] < 20.0
+
+
+@needs_aflw
+def test_a_bad_mat_or_photo_of_the_photo_path_is_left_out_with_one_line(model, tmp_path, monkeypatch):
+    """A .mat scipy cannot read, one whose Pose_Para is short or NaN, and a truncated photo: each one
+    warning line naming the file, the other images go on (no traceback, no NaN turned into 180°)."""
+    import scipy.io
+
+    import candidefit.photo.pipeline as pipeline
+    from candidefit.evaluation.aflw import photo_poses
+    from candidefit.photo.pipeline import ImageFit
+
+    good = sorted((AFLW / "images").glob("*.jpg"))[0]
+    for stem in ("good", "garbage", "short", "nan", "truncated"):
+        shutil.copy(good.with_suffix(".mat"), tmp_path / f"{stem}.mat")
+        shutil.copy(good, tmp_path / f"{stem}.jpg")
+    (tmp_path / "garbage.mat").write_text("garbage")
+    scipy.io.savemat(tmp_path / "short.mat", {"Pose_Para": [[0.1, 0.2]]})
+    scipy.io.savemat(tmp_path / "nan.mat", {"Pose_Para": [[np.nan, 0.2, 0.1, 0, 0, 0, 1]]})
+    (tmp_path / "truncated.jpg").write_bytes(good.read_bytes()[:500])
+    real = pipeline.fit_image  # reads the truncated photo (and fails); the others need no fit here
+    monkeypatch.setattr(pipeline, "fit_image", lambda path, *a, **k: real(path, *a, **k) if "truncated" in path
+                        else ImageFit(path, None, (450, 450), (), 0, {}))
+    lines: list[str] = []
+    out = photo_poses(tmp_path, model, lines.append)
+    assert out["images"] == 2 and sorted({r["image"] for r in out["rows"]}) == ["good.jpg", "truncated.jpg"]
+    skipped = [line for line in lines if "skipping" in line]
+    assert len(skipped) == 3 and all(f"{tmp_path}/" in line for line in skipped)
+    assert "Pose_Para must start with three finite angles (pitch, yaw, roll), got [nan, 0.2, 0.1]" in "".join(lines)
+    bad = [r for r in out["rows"] if r["image"] == "truncated.jpg"]
+    assert bad and all("truncated or corrupt" in r["error"] for r in bad)

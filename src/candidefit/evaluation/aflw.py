@@ -424,22 +424,30 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
 def _mat_pose(path: Path) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of a ``.mat`` file's ``Pose_Para`` (pitch, yaw, roll in radians)."""
     from scipy.io import loadmat
+    from scipy.io.matlab import MatReadError
 
     try:
-        pp = np.asarray(loadmat(str(path))["Pose_Para"], float).ravel()
-    except (OSError, ValueError, KeyError) as exc:
+        pp = np.asarray(loadmat(str(path))["Pose_Para"], float).ravel()[:3]
+    except (OSError, ValueError, KeyError, TypeError, MatReadError) as exc:
         raise InputError(f"no Pose_Para in the .mat file: {exc}", path) from None
-    pitch, yaw, roll = np.degrees(pp[:3])
+    if pp.size < 3 or not np.isfinite(pp).all():
+        raise InputError(f"Pose_Para must start with three finite angles (pitch, yaw, roll), got {pp.tolist()}", path)
+    pitch, yaw, roll = np.degrees(pp)
     return float(yaw), float(pitch), float(roll)
 
 
-def _photo_row(image: Path, detector_name: str, detector, model) -> dict:
+def _photo_row(image: Path, truth: tuple[float, float, float], detector_name: str, detector, model,
+               warn: Callable[[str], None]) -> dict:
     from candidefit.photo.pipeline import fit_image
 
-    yaw_gt, pitch_gt, roll_gt = _mat_pose(image.with_suffix(".mat"))
+    yaw_gt, pitch_gt, roll_gt = truth
     row: dict = {"image": image.name, "detector": detector_name, "yaw_gt": yaw_gt, "pitch_gt": pitch_gt,
                  "roll_gt": roll_gt}
-    fit = fit_image(str(image), detector, model=model)
+    try:
+        fit = fit_image(str(image), detector, model=model)
+    except InputError as exc:  # this image's row says why; the others go on
+        warn(f"photo path ({detector_name}): {exc}")
+        return row | {"error": exc.message}
     R = aflw_pose_of_result(fit.faces[0].result) if fit.faces else None
     if R is None:
         return row | {"error": "no face" if not fit.faces else "no head pose"}
@@ -448,15 +456,28 @@ def _photo_row(image: Path, detector_name: str, detector, model) -> dict:
                   "geodesic_deg": geodesic_deg(R, aflw_rotation(yaw_gt, pitch_gt, roll_gt))}
 
 
+def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple[float, float, float]]:
+    """The ``.jpg`` of ``folder`` with a ``.mat`` beside them and its pose; a bad ``.mat`` is left out
+    with one line."""
+    truths = {}
+    for image in sorted(p for p in Path(folder).glob("*.jpg") if p.with_suffix(".mat").is_file()):
+        try:
+            truths[image] = _mat_pose(image.with_suffix(".mat"))
+        except InputError as exc:
+            warn(f"photo path: skipping {image.name}: {exc}")
+    return truths
+
+
 def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
     """The images of ``folder`` with a ``.mat`` beside them through ``fit_image`` with dlib and
     MediaPipe (DLT-S-λ, the photo path's defaults): per image and detector the AFLW angles, the
-    ``.mat`` pose and the geodesic error; per detector the MAE and median geodesic error. A
-    detector that is not installed is left out with one warning line; no image: None, one line."""
+    ``.mat`` pose and the geodesic error (an image that cannot be read: its row's ``error``); per
+    detector the MAE and median geodesic error. A detector that is not installed, or a ``.mat``
+    that cannot be read, is left out with one warning line; no image: None, one line."""
     from candidefit.photo.detectors import make_detector
 
-    images = sorted(p for p in Path(folder).glob("*.jpg") if p.with_suffix(".mat").is_file())
-    if not images:
+    truths = _photo_truths(folder, warn)
+    if not truths:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
         return None
     rows, detectors = [], []
@@ -467,7 +488,7 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
             warn(f"photo path: {name} left out: {exc.message}")
             continue
         detectors.append(name)
-        rows += [_photo_row(p, name, det, model) for p in images]
+        rows += [_photo_row(p, truth, name, det, model, warn) for p, truth in truths.items()]
     per = {}
     for name in detectors:
         ok = [r for r in rows if r["detector"] == name and "error" not in r]
@@ -475,4 +496,4 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
         per[name] = {"images": sum(r["detector"] == name for r in rows), "posed": len(ok),
                      "mae_deg": stat(np.mean, [np.mean(np.abs(v)) for v in err.values()]) if ok else None,
                      "geodesic_median_deg": stat(np.median, [r["geodesic_deg"] for r in ok])}
-    return {"folder": str(folder), "images": len(images), "detectors": per, "rows": rows}
+    return {"folder": str(folder), "images": len(truths), "detectors": per, "rows": rows}

@@ -183,7 +183,8 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                              "pitch_error": "pitch error against yaw"})
     photos = summary.get("photos")
     if photos and photos["rows"]:
-        parts += ["## The nine images through the photo path (DLT-S-λ)", "", markdown_table(*_photo_table(photos)), "",
+        parts += [f"## The {photos['images']} images through the photo path (DLT-S-λ)", "",
+                  markdown_table(*_photo_table(photos)), "",
                   "; ".join(f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic "
                             f"median {_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), ""]
     return "\n".join(parts)
