@@ -304,9 +304,8 @@ def test_read_aflw_skips_and_counts_a_bad_row_naming_file_and_line(tmp_path):
     p.write_text("".join(lines), encoding="utf-8")
     warned = []
     data = read_aflw(folder, warn=warned.append)
-    assert len(data.faces) == 5 and len(data.skipped) == 2  # the bad row, and its face without pt3d68 landmarks
-    assert warned[0].startswith(f"{p}:4: skipping row") and "'abc' is not a number" in warned[0]
-    assert "no landmarks in landmarks_pt3d68.csv" in warned[1]
+    assert len(data.faces) == 5 and len(data.skipped) == 1  # the bad row, its face counted once
+    assert warned[0].startswith(f"{p}:4: skipping row") and "'abc' is not a number" in warned[0] and len(warned) == 1
     assert [f.pose.index for f in protocol_faces(data.faces)] == sorted(f.pose.index for f in data.faces)
 
 
@@ -337,8 +336,8 @@ def test_read_aflw_skips_a_row_with_a_point_far_outside_the_image(tmp_path, valu
     y0 = float(row.split(",")[header.split(",").index("y0")])  # the file's values, 1-based as it gives them
     assert warned[0] == (f"{p}:2: skipping row ({rid}): point 0 ({float(value):g}, {y0:g}) lies outside "
                          "the 450 x 450 image")
-    assert "no landmarks in landmarks_pt3d68.csv" in warned[1] and len(warned) == 2
-    assert len(data.faces) == 5 and len(data.skipped) == 2 and rid not in {f.id for f in data.faces}
+    assert len(warned) == 1  # the face is not counted again for the pose file
+    assert len(data.faces) == 5 and len(data.skipped) == 1 and rid not in {f.id for f in data.faces}
 
 
 @needs_aflw
@@ -389,7 +388,7 @@ def test_cli_skips_a_row_with_a_huge_landmark(tmp_path):
     hits = [ln for ln in child.stderr.splitlines() if "lies outside the 450 x 450 image" in ln]
     assert len(hits) == 1 and f"landmarks_pt3d68.csv:2: skipping row ({rid}): point 0 (1e+12," in hits[0]
     out = json.loads(child.stdout)
-    assert out["skipped"] == 2 and out["faces"] == 2
+    assert out["skipped"] == 1 and out["faces"] == 2
 
 
 @needs_aflw

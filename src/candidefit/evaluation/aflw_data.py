@@ -195,10 +195,13 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
         marks[s], rows[LANDMARK_FILES[s]] = good_rows(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
                                                       "id", _landmark_row, skipped, warn)
     faces = []
+    counted = {r.name for r in skipped}  # a face whose landmark row was skipped: counted once
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in sets if pid not in marks[s]]
         if lacking:
-            skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, f"no landmarks in {LANDMARK_FILES[lacking[0]]}")
+            if pid not in counted:
+                why = "an empty id" if not pid else f"no landmarks in {LANDMARK_FILES[lacking[0]]}"
+                skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, why)
             continue
         faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in sets}, marks[sets[0]][pid][1]))
     if not faces:
