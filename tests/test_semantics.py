@@ -177,11 +177,13 @@ def test_run_semantics_reports_one_count_of_fits_then_frames(model):
 
 
 def test_muct_semantics_says_when_fewer_faces_are_there_than_asked(model, shared_dir, tmp_path):
-    """A MUCT table of 4 faces with faces=10: one warning line, the 4 evaluated and recorded."""
+    """A MUCT table of 4 faces and a malformed row with faces=10: one line for the skipped row, one
+    for the count, the 4 evaluated and recorded, the skipped row counted."""
     rows = (shared_dir / "muct" / "muct68.csv").read_text().splitlines()[:5]
     table = tmp_path / "muct68.csv"
-    table.write_text("\n".join(rows) + "\n")
+    table.write_text("\n".join(rows + ["abc,def"]) + "\n")
     lines: list[str] = []
     out = muct_semantics(model, faces=10, muct=table, warn=lines.append)
-    assert out["faces"] == 4
-    assert lines == ["faces: only 4 in the MUCT table (10 asked); all 4 are evaluated"]
+    assert (out["faces"], out["skipped"]) == (4, 1)
+    assert lines[0].startswith(f"{table}:6: skipping row (abc): ")
+    assert lines[1:] == ["faces: only 4 in the MUCT table (10 asked); all 4 are evaluated"]

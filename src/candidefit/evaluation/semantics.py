@@ -285,17 +285,19 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
                    experiment: Experiment | None = None, warn: Callable[[str], None] = lambda line: None) -> dict:
     """The units against their correlates on the MUCT faces, within each subject (its mean over its
     images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``,
-    with the research settings ``experiment`` if given); ``warn``: faces asked beyond the data's."""
+    with the research settings ``experiment`` if given); ``warn``: each skipped row of the table, faces
+    asked beyond the data's."""
     from candidefit.evaluation.datafile import fewer_faces
     from candidefit.evaluation.muct_data import read_muct
 
     check_faces(faces)
     scheme = get_scheme("muct68", model)
-    data = read_muct(muct, scheme, warn=lambda line: None)
+    data = read_muct(muct, scheme, warn=warn)
     fewer_faces(faces, len(data.faces), "the MUCT table", warn)
     chosen = data.faces[:faces] if faces is not None else data.faces
     subjects = np.array([f.info.subject for f in chosen])
-    out: dict = {"faces": len(chosen), "subjects": int(np.unique(subjects).size), "scheme": "muct68"}
+    out: dict = {"faces": len(chosen), "skipped": len(data.skipped), "subjects": int(np.unique(subjects).size),
+                 "scheme": "muct68"}
     for key, untied in (("fitted", True), ("reported", False)):
         results = _muct_fits(model, chosen, scheme, untied, progress, experiment)
         corr = [correlates(face_points(f.landmarks, f.scheme(scheme), r)) for f, r in zip(chosen, results, strict=True)]
