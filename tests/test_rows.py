@@ -73,16 +73,19 @@ def test_given_landmarks_record_that_no_detection_ran(given):
 
 
 def test_track_and_batch_rows_share_the_pose_and_fit_columns(model, given):
-    from candidefit.photo.rows import RESULT_COLUMNS, result_columns
+    from candidefit.photo.rows import POSE_SE_COLUMNS, RESULT_COLUMNS, result_columns
 
     face = given.faces[0]
     values = result_columns(face.result)
-    assert tuple(values) == RESULT_COLUMNS
+    assert tuple(values) == RESULT_COLUMNS + POSE_SE_COLUMNS
     track = frame_row(model, 0, 0.0, face)
     batch = face_row(model, {"chunk": 0, "row": 0, "source": "x", "face": 0}, face.result, box=face.box)
-    for c in RESULT_COLUMNS:
+    for c in RESULT_COLUMNS + POSE_SE_COLUMNS:
         assert track[c] == batch[c] == values[c], c
     assert all(np.isfinite(values[c]) for c in ("yaw_deg", "tz", "scale_or_focal"))
+    se = face.result.pose.standard_errors  # the pose's standard errors (yaw, pitch, roll), as NAME.json has them
+    assert (values["yaw_deg_se"], values["pitch_deg_se"], values["roll_deg_se"]) == tuple(se)
+    assert 0 < values["yaw_deg_se"] < 30
 
 
 # ------------------------------------------------------------------------------------------
@@ -102,8 +105,8 @@ def test_frame_row_has_the_face_warning_codes_once_each(model, given):
     assert frame_row(model, 0, 0.0, None)["warnings"] == ""
     assert table_columns(model)[-1] == "warnings" and list(frame_row(model, 0, 0.0, None)) == table_columns(model)
     rows, cols = short_table(model, [frame_row(model, 0, 0.0, warned)])
-    assert cols[-80:] == [c for c in table_columns(model) if c.endswith("_se")] + ["warnings"]
-    assert rows[0]["warnings"] == "pose_unreliable; mesh_folded" and cols[:-80] == short_columns(model)
+    assert cols[-83:] == [c for c in table_columns(model) if c.endswith("_se")] + ["warnings"]  # pose's, units'
+    assert rows[0]["warnings"] == "pose_unreliable; mesh_folded" and cols[:-83] == short_columns(model)
 
 
 class _OutsideOnFrame2:

@@ -255,7 +255,9 @@ def read(out) -> Any:
     ``input``, in input order (the manifest's), a table's rows by ``line`` (its malformed rows too),
     else by unit and ``row``. InputError when ``out`` holds no batch or entries a batch does not make."""
     import pandas as pd
+    import pyarrow as pa
     import pyarrow.dataset as ds
+    import pyarrow.parquet as pq
 
     out = Path(out)
     check_folder(out)
@@ -268,7 +270,10 @@ def read(out) -> Any:
     if not files:
         return pd.DataFrame()
     dataset = ds.dataset(files, format="parquet", partitioning="hive", partition_base_dir=str(out))
-    df = dataset.to_table().to_pandas()
+    # every file's columns (a partition of an earlier release lacks the newer ones: NaN there)
+    schema = pa.unify_schemas([dataset.schema, *(pq.read_schema(f) for f in files)])
+    df = ds.dataset(files, schema=schema, format="parquet", partitioning="hive",
+                    partition_base_dir=str(out)).to_table().to_pandas()
     df["input"] = df["input"].astype(str)
     df["warnings"] = df["warnings"].fillna("")  # older datasets wrote null for none, as rows without a result
     unit = [order[f"input={i}/part-{c:05d}.parquet"] for i, c in zip(df["input"], df["chunk"], strict=True)]

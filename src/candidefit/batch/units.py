@@ -53,7 +53,7 @@ def face_row(model, base: dict[str, Any], result=None, box=None, score=None, tim
 def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, scores: list, timings: list,
               errors: list) -> list[dict[str, Any]]:
     """The rows of many faces (each list one entry per row), the parameter columns made at once."""
-    from candidefit.photo.rows import se_columns
+    from candidefit.photo.rows import POSE_SE_COLUMNS, se_columns
 
     ids = (*model.shape_unit_ids, *model.animation_unit_ids)
     fitted = [np.concatenate([r.parameters.s, r.parameters.a]) for r in results if r is not None]
@@ -67,7 +67,8 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
         timing = timing or {}
         row.update((f"t_{stage}_s", _float(timing.get(stage))) for stage in ("read", "detection", "landmarks", "fit"))
         if result is None:
-            row.update(dict.fromkeys((*_RESULT_NAN, *se_columns(model), *ids), math.nan), e_flip=None, converged=None,
+            row.update(dict.fromkeys((*_RESULT_NAN, *POSE_SE_COLUMNS, *se_columns(model), *ids), math.nan),
+                       e_flip=None, converged=None,
                        method=None, warnings="")
         else:
             row.update(_result_values(result, model), **dict(zip(ids, next(params), strict=True)))

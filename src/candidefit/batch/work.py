@@ -152,9 +152,10 @@ def _state(model) -> WorkerState:
 
 def columns(model) -> list[str]:
     """The dataset's columns, in order (without the ``input`` partition column)."""
-    from candidefit.photo.rows import se_columns
+    from candidefit.photo.rows import POSE_SE_COLUMNS, se_columns
 
-    return [*FACE_COLUMNS, *model.shape_unit_ids, *model.animation_unit_ids, *se_columns(model), *TAIL_COLUMNS]
+    return [*FACE_COLUMNS, *model.shape_unit_ids, *model.animation_unit_ids, *POSE_SE_COLUMNS, *se_columns(model),
+            *TAIL_COLUMNS]
 
 
 def arrow_schema(model, grouped: bool = False):

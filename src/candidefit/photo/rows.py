@@ -16,14 +16,14 @@ from candidefit.model.candide import CandideModel
 if TYPE_CHECKING:
     from candidefit.photo.pipeline import FaceFit
 
-__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "table_columns", "se_columns", "warning_codes",
-           "frame_warnings"]
+__all__ = ["frame_row", "result_columns", "RESULT_COLUMNS", "POSE_SE_COLUMNS", "table_columns", "se_columns",
+           "warning_codes", "frame_warnings"]
 
 
 def table_columns(model: CandideModel) -> list[str]:
     """Column names of the per-frame table, in order (:func:`candidefit.io.tables.long_columns`,
-    then :func:`se_columns`, then ``warnings``: :func:`warning_codes`)."""
-    return long_columns(model) + se_columns(model) + ["warnings"]
+    then :data:`POSE_SE_COLUMNS` and :func:`se_columns`, then ``warnings``: :func:`warning_codes`)."""
+    return long_columns(model) + list(POSE_SE_COLUMNS) + se_columns(model) + ["warnings"]
 
 
 def warning_codes(result) -> str:
@@ -60,12 +60,15 @@ def se_columns(model: CandideModel) -> list[str]:
 #: The columns of :func:`result_columns`, in table order.
 RESULT_COLUMNS = ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal", "e_flip", "e_flipw",
                   "reprojection_rmse_px")
+#: The head pose's standard-error columns (degrees; :attr:`candidefit.fit.camera_step.FitPose.standard_errors`).
+POSE_SE_COLUMNS = ("yaw_deg_se", "pitch_deg_se", "roll_deg_se")
 
 
 def result_columns(result, model: CandideModel | None = None) -> dict[str, Any]:
     """The head-pose and fit columns of one result (:data:`RESULT_COLUMNS`; degrees about the model's
-    axes, the pose camera's translation; NaN without a head pose), with ``model`` also its units'
-    standard errors (:func:`se_columns`; NaN: not estimated or not known).
+    axes, the pose camera's translation; NaN without a head pose) and the pose's standard errors
+    (:data:`POSE_SE_COLUMNS`), with ``model`` also its units' (:func:`se_columns`; NaN: not
+    estimated or not known).
     """
     se = {}
     if model is not None:
@@ -73,11 +76,13 @@ def result_columns(result, model: CandideModel | None = None) -> dict[str, Any]:
         se = {c: float(v) for c, v in zip(se_columns(model), values, strict=True)}
     pose = result.pose.to_dict() if result.pose is not None else {}
     t = [float(v) for v in np.asarray(pose.get("translation", [np.nan] * 3), dtype=float).ravel()]
+    pose_se = pose.get("standard_errors") or {}
     return {"yaw_deg": _nan_float(pose.get("yaw")), "pitch_deg": _nan_float(pose.get("pitch")),
             "roll_deg": _nan_float(pose.get("roll")), "tx": t[0], "ty": t[1], "tz": t[2],
             "scale_or_focal": _nan_float(pose.get("scale", pose.get("focal_length"))),
             "e_flip": int(result.diagnostics.e_flip), "e_flipw": float(result.diagnostics.e_flipw),
-            "reprojection_rmse_px": float(result.diagnostics.reprojection_rmse_px), **se}
+            "reprojection_rmse_px": float(result.diagnostics.reprojection_rmse_px),
+            **{c: _nan_float(pose_se.get(c.split("_")[0])) for c in POSE_SE_COLUMNS}, **se}
 
 
 def _nan_float(value) -> float:
