@@ -38,7 +38,7 @@ from candidefit.io.tables import (  # noqa: E402
 )
 from candidefit.model.frame import R_HEAD  # noqa: E402
 from candidefit.photo.openface import au_intensities, openface_columns  # noqa: E402
-from candidefit.photo.rows import se_columns  # noqa: E402
+from candidefit.photo.rows import POSE_SE_COLUMNS, se_columns  # noqa: E402
 
 
 def morph_bytes(result, model) -> bytes:
@@ -272,7 +272,8 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert res.files["openface"] == str(out / "clip_track.openface.csv")
     with open(out / "clip_track.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
-    assert list(table[0]) == short_columns(model) + se_columns(model) + ["warnings"] and len(table) == 5
+    assert list(table[0]) == short_columns(model) + list(POSE_SE_COLUMNS) + se_columns(model) + ["warnings"]
+    assert len(table) == 5
     assert float(table[3]["AUV11"]) == pytest.approx(res.rows[3]["animation:AUV11 Jaw drop (AU26/27)"], abs=1e-9)
     with open(out / "clip_track.openface.csv", newline="") as fh:
         of = list(csv.DictReader(fh, skipinitialspace=True))  # OpenFace's ", " between fields
@@ -309,7 +310,7 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     # the default run writes the long table and neither extra (and removes the earlier extras)
     res = track_video(clip, det, out, model=model, track=TrackOptions(write_video=False, settle_frames=1))
     with open(out / "clip_track.csv", newline="") as fh:
-        assert next(csv.reader(fh)) == long_columns(model) + se_columns(model) + ["warnings"]
+        assert next(csv.reader(fh)) == long_columns(model) + list(POSE_SE_COLUMNS) + se_columns(model) + ["warnings"]
     assert not (out / "clip_track.glb").exists() and not (out / "clip_track.openface.csv").exists()
     assert "gltf" not in res.files and "openface" not in res.files
     with pytest.raises(InputError, match="columns must be long or short"):

@@ -9,7 +9,6 @@ one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) f
 
 from __future__ import annotations
 
-import signal
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -433,7 +432,14 @@ class _TrackJob(_Tally):
                 entry["notes"] = [note]
             if self.entries:  # a fresh tracker for every video
                 self.detector = self.new_detector()
-            res = self._track(video, name, entry)
+            try:
+                res = self._track(video, name, entry)
+            except KeyboardInterrupt as exc:  # its frames done were kept: say so, then stop
+                kept = getattr(exc, "partial", None)
+                if kept is not None:
+                    entry.update(_track_entry(kept))
+                    self._check(video, kept)
+                raise
             entry.update(_track_entry(res))
             self._check(video, res)
             self.n_ok += 1
@@ -475,10 +481,9 @@ class _TrackJob(_Tally):
 
     @staticmethod
     def _check(video: Path, res) -> None:
-        """The warning lines of a tracked video (the frames' sanity checks counted by code); an
-        interrupted one re-raises the interruption."""
+        """The warning lines of a tracked video (the frames' sanity checks counted by code; of an
+        interrupted one, what it kept)."""
         from candidefit.photo.rows import frame_warnings
-        from candidefit.util.signals import Interrupted
 
         by_code = frame_warnings(res.rows)
         if by_code:
@@ -490,7 +495,6 @@ class _TrackJob(_Tally):
             written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
             stderr_line(f"{video}: interrupted after {res.n_frames} frames; "
                         + (f"wrote {', '.join(written)} (complete: false)" if written else "nothing written"))
-            raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
 
 
 def _track_entry(res) -> dict:

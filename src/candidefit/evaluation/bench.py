@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import statistics
 import time
 from collections.abc import Iterator
@@ -21,7 +20,6 @@ from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
-from candidefit.util.signals import Interrupted
 from candidefit.util.workers import worker_cpu_seconds
 
 __all__ = ["benchmark_faces", "eos_landmarks", "eos_setup", "fit_many_throughput", "median_p90", "one_cpu",
@@ -318,8 +316,6 @@ def run_video_benchmark(model: CandideModel, video, detector: str = "mediapipe",
         res = track_video(video, det, tmp, model=model, method=method,
                           track=TrackOptions(write_video=False, max_frames=max_frames))
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    if not res.complete:  # track_video keeps an interrupted run's frames; a benchmark of them is no result
-        raise Interrupted(res.interrupted if res.interrupted is not None else signal.SIGINT)
     n = res.n_frames
     stages = {k: float(res.timing.get(k, 0.0)) for k in ("detection", "landmarks", "fit")}
     stages = {"decode": decode * n / max(n_decoded, 1), **stages}

@@ -39,7 +39,7 @@ from candidefit.photo.warmstart import (
 )
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
-from candidefit.util.signals import signal_of
+from candidefit.util.signals import Interrupted, signal_of
 
 __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
 
@@ -210,7 +210,8 @@ def track_video(
     fit (:class:`~candidefit.fit.options.Experiment`, not a user option).
     Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
-    ``NAME_track.partial.json`` (no video) and returned with ``complete`` False. InputError for a
+    ``NAME_track.partial.json`` (no video) and :class:`~candidefit.util.signals.Interrupted` is
+    raised with their TrackResult (``complete`` False) as ``partial``. InputError for a
     photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
@@ -256,7 +257,10 @@ def track_video(
         loop.warn_unsettled(interrupted, video)
         if track.write_video and interrupted is None:
             _warn_variable_rate(video, [r["time_s"] for r in loop.rows], fps)
-        return out.commit(loop, wlist, interrupted)
+        result = out.commit(loop, wlist, interrupted)
+        if not result.complete:  # kept, and the interruption goes on to the caller
+            raise Interrupted(result.interrupted or signal.SIGINT, partial=result)
+        return result
 
 
 #: Frame intervals that spread by more than this fraction of their median (+ 1 ms of timestamp

@@ -16,10 +16,12 @@ __all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred", "qui
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived; ``signum`` says which (exit status ``128 + signum``)."""
+    """SIGINT or SIGTERM arrived; ``signum`` says which (exit status ``128 + signum``); ``partial``:
+    what the interrupted call kept (:func:`~candidefit.photo.tracking.track_video`'s partial result)."""
 
-    def __init__(self, signum: int):
+    def __init__(self, signum: int, partial: object = None):
         self.signum = int(signum)
+        self.partial = partial
         super().__init__(signal.Signals(signum).name)
 
 
