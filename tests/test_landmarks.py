@@ -544,3 +544,19 @@ def test_json_landmark_objects_with_keys_that_could_reorder_them_are_refused(tmp
     """An index key was ignored (the points taken in list order); now used, or refused if unknown."""
     with pytest.raises(InputError, match=match):
         read_landmarks(_write(tmp_path, "a.json", json.dumps(items)))
+
+
+@pytest.mark.parametrize("name, text", [
+    ("a.pts", "version: 1\nn_points: 3\n{\n1 2\nnan nan\n5 6\n}\n"),
+    ("a.csv", "x,y\n1,2\nNaN,NaN\n5,6\n"),
+    ("a.csv", "2,5,6\n0,1,2\n1,nan,nan\n"),
+    ("a.json", "[[1, 2], [null, null], [5, 6]]"),
+    ("a.json", '{"landmarks": [{"x": 1, "y": 2}, {"x": NaN, "y": NaN}, {"x": 5, "y": 6}]}'),
+])
+def test_a_point_nan_nan_is_a_missing_point(tmp_path, name, text):
+    """A point whose both coordinates are NaN (JSON null) is read as missing (NaN), as a fit takes
+    it; one NaN coordinate alone is refused (test_read_errors_name_the_line)."""
+    got = read_landmarks(_write(tmp_path, name, text))
+    np.testing.assert_array_equal(got, [[1, 2], [np.nan, np.nan], [5, 6]])
+    write_pts(tmp_path / "back.pts", got)  # written as "nan nan", read back the same
+    np.testing.assert_array_equal(read_landmarks(tmp_path / "back.pts"), got)

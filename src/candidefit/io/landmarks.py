@@ -85,8 +85,15 @@ def _pts_points(lines: list, i: int, declared: int, decl_line: int,
             raise InputError(f"expected 'x y' (2 numbers), found {len(parts)} fields: {_show(s)}", path, ln)
         if len(rows) == declared:
             raise InputError(f"more points than n_points: {declared} (line {decl_line}), or missing '}}'", path, ln)
-        rows.append((_number(parts[0], path, ln), _number(parts[1], path, ln)))
+        rows.append(_point(parts[0], parts[1], path, ln))
     return rows, None, i
+
+
+def _point(x: str, y: str, path: Path, line: int) -> tuple[float, float]:
+    """The point ``x y`` of a line; ``nan nan`` is a missing point (NaN: left out of the fit)."""
+    if x.lower() == y.lower() == "nan":
+        return math.nan, math.nan
+    return _number(x, path, line), _number(y, path, line)
 
 
 def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
@@ -116,7 +123,7 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             icol, xcol, ycol = (0, 1, 2) if ncols == 3 else (None, 0, 1)
         if len(cells) != ncols:
             raise InputError(f"expected {ncols} columns like the first line, found {len(cells)}", path, ln)
-        pts.append((_number(cells[xcol], path, ln), _number(cells[ycol], path, ln)))
+        pts.append(_point(cells[xcol], cells[ycol], path, ln))
         lns.append(ln)
         if icol is not None:
             idx.append(_int_cell(cells[icol], "point index", path, ln))
@@ -235,6 +242,10 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             item = [item["x"], item["y"]]
         if not isinstance(item, list) or len(item) != 2:
             raise InputError(f"landmark {k} must be [x, y], found {json.dumps(item)[:40]}", path, ln)
+        if all(c is None or (isinstance(c, float) and math.isnan(c)) for c in item):  # a missing point
+            pts.append([math.nan, math.nan])
+            lns.append(ln)
+            continue
         row = []
         for c in item:
             if isinstance(c, bool) or not isinstance(c, (int, float)):
@@ -332,7 +343,7 @@ def format_pts(landmarks) -> str:
 
 def write_pts(path, landmarks) -> Path:
     """Write ``landmarks`` (n, 2) as an iBUG ``.pts`` file atomically (:func:`read_landmarks`
-    gives them back exactly); returns ``path``."""
+    gives them back exactly; a missing point, NaN, as ``nan nan``); returns ``path``."""
     return write_file(path, format_pts(landmarks))
 
 
@@ -340,8 +351,8 @@ def _check_points(landmarks) -> np.ndarray:
     lm = np.asarray(landmarks, dtype=np.float64)
     if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] == 0:
         raise InputError(f"landmarks must have shape (n, 2), got {lm.shape}")
-    if not np.all(np.isfinite(lm)):
-        raise InputError("landmarks contain NaN or infinity")
+    if not np.all(np.isfinite(lm) | np.isnan(lm).all(axis=1, keepdims=True)):
+        raise InputError("landmarks contain infinity, or a point with one NaN coordinate (NaN NaN: missing)")
     return lm
 
 
