@@ -386,6 +386,11 @@ def test_from_dict_bad_input(model, fits):
         FitResult.from_dict({"faces": [d, d]}, model)  # never face 0 without a word
     assert FitResult.from_dict({"faces": [d, d]}, model, face=-1).to_dict() == d
     assert FitResult.from_dict({"faces": [d]}, model).to_dict() == d
+    with pytest.raises(InputError, match=r"^several photos' results \(\{'images': \[...\]\}\): pass one of its "
+                                         r"images$"):
+        FitResult.from_dict({"images": [{"faces": [d]}]}, model)
+    with pytest.raises(InputError, match=r"^a track's manifest: its frames' results are in its table"):
+        FitResult.from_dict({"video": "clip.mp4", "frames": 3}, model)
     with pytest.raises(InputError, match="must be a mapping"):
         FitResult.from_dict([d], model)
     with pytest.raises(InputError, match="^bad value in the result's shape: could not convert string to float") as e:

@@ -347,6 +347,10 @@ def _face_dict(d: Any, face: int | None) -> Mapping:
     if not isinstance(d, Mapping):
         raise InputError(f"d must be a mapping (a result's JSON object), got {type(d).__name__}", param="d")
     if "faces" not in d:
+        if "images" in d or "video" in d:
+            raise InputError("several photos' results ({'images': [...]}): pass one of its images" if "images" in d
+                             else "a track's manifest: its frames' results are in its table (read_track_table)",
+                             param="d")
         return d
     faces = d["faces"]
     n = len(faces) if isinstance(faces, list) else 0
