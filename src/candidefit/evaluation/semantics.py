@@ -419,7 +419,7 @@ def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
                 done += len(rows)
             except InputError as exc:
                 if warn is not None:
-                    warn(f"{clip} with {det} left out: {exc}")
+                    warn(f"{clip} with {det} left out: {str(exc).removesuffix('; nothing written')}")
                 continue
             out[f"{clip}/{det}"] = clip_semantics(rows, model, detector_scheme(det))
     return out
