@@ -578,3 +578,20 @@ def test_a_bad_mat_or_photo_of_the_photo_path_is_left_out_with_one_line(model, t
     assert "Pose_Para must start with three finite angles (pitch, yaw, roll), got [nan, 0.2, 0.1]" in "".join(lines)
     bad = [r for r in out["rows"] if r["image"] == "truncated.jpg"]
     assert bad and all("truncated or corrupt" in r["error"] for r in bad)
+
+
+def test_a_corrupt_surrey_face_model_leaves_the_baselines_out_with_a_line(tmp_path):
+    """A truncated sfm_shape_3448.bin: eos and solvePnP are left out before any fit, each with one
+    line saying why (they failed on every face, only the JSON's errors said so)."""
+    from candidefit.evaluation.aflw import available_baselines
+
+    if not (EOS_DIR / "sfm_shape_3448.bin").is_file():
+        pytest.skip(f"no Surrey Face Model in {EOS_DIR}")
+    bad = tmp_path / "eos-sfm"
+    shutil.copytree(EOS_DIR, bad)
+    (bad / "sfm_shape_3448.bin").write_bytes((bad / "sfm_shape_3448.bin").read_bytes()[:1000])
+    lines: list[str] = []
+    assert available_baselines(bad, lines.append) == ()
+    assert len(lines) == 2 and all(f"{bad}: the Surrey Face Model files cannot be read" in line for line in lines
+                                   if "it needs" not in line)
+    assert available_baselines(tmp_path / "none", lines.append) == () and "no Surrey Face Model in" in lines[-1]

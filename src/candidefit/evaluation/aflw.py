@@ -286,19 +286,31 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
 
 def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str, ...]:
     """The baselines that can run, one warning line per one left out naming what it needs: eos needs
-    eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``."""
+    eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``, readable."""
     from importlib.util import find_spec
 
+    sfm = _sfm_problem(eos_dir)
     out = []
     for name in BASELINES:
         module, extra = _NEEDS[name]
         if find_spec(module) is None:
             warn(f"baseline {name} left out: it needs {module}: {extra}")
-        elif not (Path(eos_dir) / "sfm_shape_3448.bin").is_file():
-            warn(f"baseline {name} left out: no Surrey Face Model in {eos_dir} (sfm_shape_3448.bin)")
+        elif sfm:
+            warn(f"baseline {name} left out: {sfm}")
         else:
             out.append(name)
     return tuple(out)
+
+
+def _sfm_problem(eos_dir: Path) -> str | None:
+    """Why the Surrey Face Model files in ``eos_dir`` cannot serve the baselines (None: they can)."""
+    if not (Path(eos_dir) / "sfm_shape_3448.bin").is_file():
+        return f"no Surrey Face Model in {eos_dir} (sfm_shape_3448.bin)"
+    try:
+        sfm_ibug_points(eos_dir)
+    except InputError as exc:
+        return str(exc)
+    return None
 
 
 # ------------------------------------------------------------------------------------------
