@@ -401,7 +401,7 @@ PTS_OK = "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n"
     ("a.json", "[[1, 2],\n [Infinity, 4]]", 2, "not finite"),
     ("a.json", "[[1, 2],\n [3, true]]", 2, "not a number"),
     ("a.json", "[[1, 2],\n [3, 4]\n", 3, "invalid JSON"),
-    ("a.json", "{\"image\": 1,\n \"landmarks\": [\n  [1, 2],\n  [3, 4, 5]]}", 4, r"must be \[x, y\]"),
+    ("a.json", "{\"image\": 1,\n \"landmarks\": [\n  [1, 2],\n  [3, 4, 5, 6]]}", 4, r"must be \[x, y\]"),
     ("a.json", "{\"image\": 1}", 1, "no 'landmarks'"),
     ("a.json", "\n{\"points\": 3}", 2, "JSON list"),
     ("a.json", "[]", 1, "empty landmark list"),
@@ -560,3 +560,23 @@ def test_a_point_nan_nan_is_a_missing_point(tmp_path, name, text):
     np.testing.assert_array_equal(got, [[1, 2], [np.nan, np.nan], [5, 6]])
     write_pts(tmp_path / "back.pts", got)  # written as "nan nan", read back the same
     np.testing.assert_array_equal(read_landmarks(tmp_path / "back.pts"), got)
+
+
+def test_a_candidefit_face_object_gives_all_its_landmarks(tmp_path):
+    """A face of NAME.json (``all_landmarks``: the detector's 68, ``landmarks``: the 50 used) read as
+    a landmark file gives all 68; the whole NAME.json says which key to give."""
+    face = {"landmarks": [[1.0, 2.0]] * 50, "all_landmarks": [[float(k), 2.0] for k in range(68)]}
+    got = read_landmarks(_write(tmp_path, "face.json", json.dumps(face)))
+    assert got.shape == (68, 2) and got[67, 0] == 67
+    with pytest.raises(InputError, match=r"no 'landmarks' or 'points' list \(a candidefit fit: give one face's "
+                                         r"'all_landmarks'\)"):
+        read_landmarks(_write(tmp_path, "fit.json", json.dumps({"faces": [face]})))
+
+
+def test_json_points_with_z_are_read_as_a_csv_with_z_is(tmp_path):
+    """[x, y, z] lists (MediaPipe's exports) as {x, y, z} objects and an x,y,z CSV: z ignored."""
+    want = [[1.0, 2.0], [3.0, 4.0]]
+    np.testing.assert_array_equal(read_landmarks(_write(tmp_path, "a.json", "[[1, 2, 0.5], [3, 4, -1]]")), want)
+    np.testing.assert_array_equal(read_landmarks(_write(tmp_path, "b.csv", "x,y,z\n1,2,0.5\n3,4,-1\n")), want)
+    with pytest.raises(InputError, match=r"landmark 1 must be \[x, y\] \(or \[x, y, z\]\), found \[3, 4, 5, 6\]"):
+        read_landmarks(_write(tmp_path, "c.json", "[[1, 2], [3, 4, 5, 6]]"))

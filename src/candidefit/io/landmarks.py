@@ -223,9 +223,11 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     line_of = lambda off: text.count("\n", 0, off) + text.count("\r", 0, off) - text.count("\r\n", 0, off) + 1  # noqa: E731
     start = _skip_ws(text, 0)
     if isinstance(obj, dict):
-        key = next((k for k in ("landmarks", "points") if k in obj), None)
+        key = next((k for k in ("all_landmarks", "landmarks", "points") if k in obj), None)  # a face's: all
         if key is None:
-            raise InputError("JSON object has no 'landmarks' or 'points' list", path, line_of(start))
+            raise InputError("JSON object has no 'landmarks' or 'points' list"
+                             + (" (a candidefit fit: give one face's 'all_landmarks')" if "faces" in obj else ""),
+                             path, line_of(start))
         start = _json_children(text, start, dec)[key]
         obj = obj[key]
     if not isinstance(obj, list):
@@ -240,24 +242,7 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         idx.append(_object_index(item, k, path, ln) if is_object else None)
         if is_object:
             item = [item["x"], item["y"]]
-        if not isinstance(item, list) or len(item) != 2:
-            raise InputError(f"landmark {k} must be [x, y], found {json.dumps(item)[:40]}", path, ln)
-        if all(c is None or (isinstance(c, float) and math.isnan(c)) for c in item):  # a missing point
-            pts.append([math.nan, math.nan])
-            lns.append(ln)
-            continue
-        row = []
-        for c in item:
-            if isinstance(c, bool) or not isinstance(c, (int, float)):
-                raise InputError(f"landmark {k}: coordinate {json.dumps(c)[:20]} is not a number", path, ln)
-            try:
-                x = float(c)
-            except OverflowError:  # an integer beyond the float range
-                x = math.inf
-            if not math.isfinite(x):
-                raise InputError(f"landmark {k}: coordinate {str(c)[:20]} is not finite", path, ln)
-            row.append(x)
-        pts.append(row)
+        pts.append(_json_point(item, k, path, ln))
         lns.append(ln)
     out = np.array(pts, dtype=np.float64).reshape(-1, 2)
     given = [j for j in idx if j is not None]
@@ -268,6 +253,29 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         raise InputError(f"landmark {k} has no point index, other landmarks have one", path, lns[k])
     order = _index_order(given, lns, path)
     return out[order], [lns[k] for k in order]
+
+
+def _json_point(item, k: int, path: Path, ln: int) -> list[float]:
+    """Landmark ``k`` of a JSON list, ``[x, y]`` (``[x, y, z]``: z ignored, as in a CSV);
+    ``[null, null]`` or ``[NaN, NaN]`` is a missing point (NaN)."""
+    if isinstance(item, list) and len(item) == 3:
+        item = item[:2]
+    if not isinstance(item, list) or len(item) != 2:
+        raise InputError(f"landmark {k} must be [x, y] (or [x, y, z]), found {json.dumps(item)[:40]}", path, ln)
+    if all(c is None or (isinstance(c, float) and math.isnan(c)) for c in item):
+        return [math.nan, math.nan]
+    row = []
+    for c in item:
+        if isinstance(c, bool) or not isinstance(c, (int, float)):
+            raise InputError(f"landmark {k}: coordinate {json.dumps(c)[:20]} is not a number", path, ln)
+        try:
+            x = float(c)
+        except OverflowError:  # an integer beyond the float range
+            x = math.inf
+        if not math.isfinite(x):
+            raise InputError(f"landmark {k}: coordinate {str(c)[:20]} is not finite", path, ln)
+        row.append(x)
+    return row
 
 
 def _object_index(item: dict, k: int, path: Path, line: int) -> int | None:
@@ -291,8 +299,8 @@ _READERS = (".pts", ".csv", ".json")
 
 def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     r"""Read 2D landmarks (n, 2) in file (or index) order from a ``.pts`` (iBUG), ``.csv``
-    (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with a
-    ``landmarks`` or ``points`` list); formats in docs/landmarks.md.
+    (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with an
+    ``all_landmarks`` (a candidefit face's), ``landmarks`` or ``points`` list); formats in docs/landmarks.md.
 
     ``n_points``: if given, the file must hold exactly this many points. Raises InputError
     naming the file and line for anything malformed.
