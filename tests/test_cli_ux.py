@@ -709,3 +709,16 @@ def test_an_empty_model_path_is_refused_naming_the_flag(command, capsys):
     assert code == 2 and err.splitlines() == [
         f"candidefit: error: Invalid value for '--model': an empty path: give the .wfm file (see 'candidefit "
         f"{command[0]} --help')"]
+
+
+def test_fit_of_a_landmark_file_or_a_folder_says_what_to_run(capsys, tmp_path):
+    """An IMAGE argument that is a landmark file or a folder: the line says which command or option
+    fits it (the tenth trial's L6)."""
+    pytest.importorskip("cv2")
+    pts = tmp_path / "a.pts"
+    pts.write_text("version: 1\nn_points: 1\n{\n1 2\n}\n")
+    code, _, err = _run(capsys, ["fit", str(pts)])
+    assert code == 2 and err.endswith(f"(a landmark file? fit it with --landmarks {pts})\n")
+    code, _, err = _run(capsys, ["fit", str(tmp_path)])
+    assert code == 2 and err == (f"candidefit: error: {tmp_path}: is a directory, not an image file (a folder of "
+                                 f"photos: candidefit batch {tmp_path} fits every photo in it)\n")

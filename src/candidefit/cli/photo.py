@@ -100,6 +100,16 @@ def _input_error(source, exc: Exception) -> str:
     return msg if getattr(exc, "path", None) is not None else f"{source}: {msg}"
 
 
+def _not_a_photo_hint(source) -> str:
+    """What to do with an IMAGE argument that is a landmark file or a folder (else nothing)."""
+    path = Path(source)
+    if path.is_dir():
+        return f" (a folder of photos: candidefit batch {source} fits every photo in it)"
+    if path.suffix.lower() in (".pts", ".json", ".csv") and path.is_file():
+        return f" (a landmark file? fit it with --landmarks {source})"
+    return ""
+
+
 MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "
                             "(OpenCV).")
 OpenFaceOpt = typer.Option(False, "--openface", help="Also write OpenFace 2.0's CSV: FeatureExtraction's columns "
@@ -317,7 +327,7 @@ class _PhotoJob(_Tally):
         for k, (path, outcome) in enumerate(fits):
             if isinstance(outcome, Exception):
                 self.n_failed += 1
-                error_line(_input_error(sources[k], outcome))
+                error_line(_input_error(sources[k], outcome) + _not_a_photo_hint(sources[k]))
                 self.entries.append({"image": None if path is None else stored_path(path), "faces": [], **self.used,
                                      **notes[k], "error": str(outcome)})
                 continue
