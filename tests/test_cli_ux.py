@@ -232,7 +232,8 @@ def test_landmarks_with_both_image_and_image_size_is_refused(shared_dir, tmp_pat
 def test_a_folder_is_not_an_image_file(tmp_path, capsys):
     pytest.importorskip("dlib")
     code, _, err = _run(capsys, ["fit", tmp_path, "-o", tmp_path / "out"])
-    assert code == 2 and err == f"candidefit: error: {tmp_path}: is a directory, not an image file\n"
+    assert code == 2 and err == (f"candidefit: error: {tmp_path}: is a directory, not an image file (a folder of "
+                                 f"photos: candidefit batch {tmp_path} fits every photo in it)\n")
 
 
 # --- view, evaluate, subsets, info --------------------------------------------------------------
@@ -711,14 +712,11 @@ def test_an_empty_model_path_is_refused_naming_the_flag(command, capsys):
         f"{command[0]} --help')"]
 
 
-def test_fit_of_a_landmark_file_or_a_folder_says_what_to_run(capsys, tmp_path):
-    """An IMAGE argument that is a landmark file or a folder: the line says which command or option
-    fits it (the tenth trial's L6)."""
+def test_fit_of_a_landmark_file_says_to_give_it_as_landmarks(capsys, tmp_path):
+    """An IMAGE argument that is a landmark file: the line says which option fits it (a folder:
+    test_a_folder_is_not_an_image_file)."""
     pytest.importorskip("cv2")
     pts = tmp_path / "a.pts"
     pts.write_text("version: 1\nn_points: 1\n{\n1 2\n}\n")
     code, _, err = _run(capsys, ["fit", str(pts)])
     assert code == 2 and err.endswith(f"(a landmark file? fit it with --landmarks {pts})\n")
-    code, _, err = _run(capsys, ["fit", str(tmp_path)])
-    assert code == 2 and err == (f"candidefit: error: {tmp_path}: is a directory, not an image file (a folder of "
-                                 f"photos: candidefit batch {tmp_path} fits every photo in it)\n")
