@@ -303,3 +303,16 @@ def test_cli_fit_leaks_no_native_log_line(shared_dir, mp_detector, tmp_path):
         assert res.returncode == 0, res.stderr
         assert "W0000" not in res.stderr and "inference_feedback_manager" not in res.stderr, res.stderr
         assert (tmp_path / str(k) / "obama.json").is_file()
+    # a clip whose first frames have no face: the mesh's first face logs "NORM_RECT without
+    # IMAGE_DIMENSIONS" (landmark_projection_calculator.cc) on fd 2, silenced as well
+    import cv2
+
+    img = cv2.resize(cv2.imread(str(shared_dir / "images" / "obama.jpg")), (320, 400))
+    clip = tmp_path / "gap.avi"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 10, (320, 400))
+    for k in range(5):
+        writer.write(img if k >= 3 else np.zeros_like(img))
+    writer.release()
+    res = subprocess.run([str(exe), "track", str(clip), "--detector", "mediapipe", "--no-video", "-o",
+                          str(tmp_path / "t")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and "W0000" not in res.stderr and "NORM_RECT" not in res.stderr, res.stderr

@@ -89,7 +89,6 @@ class MediaPipeDetector:
             blank = np.zeros((_WARM_UP_SIDE, _WARM_UP_SIDE, 3), dtype=np.uint8)
             for graph in (self._faces, self._mesh, self._crop_mesh):
                 graph.process(blank)
-        self._started: set[int] = set()  # graphs run once: a graph's first run prints its start-up lines on fd 2
         self.last_timing: dict[str, float] = {"detection": 0.0, "landmarks": 0.0}
 
     def __repr__(self) -> str:
@@ -108,9 +107,8 @@ class MediaPipeDetector:
             graph.close()
 
     def _run(self, graph, rgb: np.ndarray):
-        if id(graph) in self._started:
-            return graph.process(rgb)
-        self._started.add(id(graph))
+        # silenced every time: a graph logs on fd 2 at its first run and at its first face after
+        # frames without one ("W0000 ... landmark_projection_calculator.cc ... NORM_RECT ...")
         with c_stderr_silenced():
             return graph.process(rgb)
 
