@@ -389,7 +389,8 @@ PTS_OK = "version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n"
     ("a.csv", "index,x,y\n0,1,2\n0,3,4\n", 3, "listed twice"),
     ("a.csv", "index,x,y\n0,1,2\n5,3,4\n", 3, r"^.*a\.csv:3: point index 1 missing: 2 points have the indices "
                                              r"0\.\.1 \(0-based\), but this line has 5$"),
-    ("a.csv", "index,x,y\n1,1,2\n2,3,4\n", 3, r"point index 0 missing: .* but this line has 2$"),  # 1-based
+    ("a.csv", "index,x,y\n1,1,2\n2,3,4\n", 3, r"point index 0 missing: .* but this line has 2 \(1-based indices\? "
+     r"number them from 0\)$"),  # 1-based
     ("a.csv", "x,y\n", 1, "no points"),
     ("a.csv", "1\n2\n", 1, "columns"),
     ("a.csv", "611.284152;272.773913\n", 1, r"^.*a\.csv:1: landmark CSV rows must be comma-separated, found "

@@ -462,7 +462,11 @@ def count_hint(n_points: int, scheme: LandmarkScheme) -> str:
 
     >>> count_hint(478, ibug68())
     "; for 478 points give scheme='mediapipe478'"
+    >>> count_hint(76, muct68())
+    "; of MUCT's 76-point markup, muct68 takes the first 68"
     """
+    if scheme.name == "muct68" and n_points == 76:
+        return "; of MUCT's 76-point markup, muct68 takes the first 68"
     name = next((n for n, make in _BUILT_IN.items() if make().n_points == n_points), None)
     return f"; for {n_points} points give scheme='{name}'" if name not in (None, scheme.name) else ""
 

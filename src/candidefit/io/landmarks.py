@@ -183,8 +183,9 @@ def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
     if missing:  # as many indices as points, none twice: one is out of range for each one missing
         k = next(k for k, j in enumerate(idx) if not 0 <= j < n)
         shown = ", ".join(map(str, missing[:5])) + (", ..." if len(missing) > 5 else "")
+        one_based = " (1-based indices? number them from 0)" if sorted(idx) == list(range(1, n + 1)) else ""
         raise InputError(f"point {'index' if len(missing) == 1 else 'indices'} {shown} missing: {n} points have "
-                         f"the indices 0..{n - 1} (0-based), but this line has {idx[k]}", path, lns[k])
+                         f"the indices 0..{n - 1} (0-based), but this line has {idx[k]}{one_based}", path, lns[k])
     return np.array([where[j] for j in range(n)])
 
 
