@@ -109,6 +109,11 @@ def test_parameters_by_short_id_recover_the_truth(model, exact):
     jaw = model.animation_unit_ids.index("AUV11")  # the name alone, without id and parenthesis
     assert p["Jaw drop"] == p["jaw  drop"] == p["AUV11 Jaw drop (AU26/27)"] == exact.parameters.a[jaw]
     assert "lip" not in p and "Jaw" not in p  # a part of a name is not a name
+    assert p.se is not None  # the standard error by the same keys
+    assert p.standard_error("Jaw drop") == p.standard_error("AUV11") == p.standard_errors["AUV11"]
+    assert p.standard_error("SU0") == p.standard_errors["SU0"]
+    with pytest.raises(KeyError, match="AUV999"):
+        p.standard_error("AUV999")
     assert p["FAP3"] == pytest.approx(0.0, abs=1e-3)  # not in the true expression
     assert "AUV11" in p and "head height" in p and "AUV999" not in p
     # a shape unit by its short id (as the tables' columns name it) and by its name: the same entry

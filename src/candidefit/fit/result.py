@@ -79,12 +79,22 @@ class FitParameters:
         KeyError
             When ``key`` is neither (the message names it).
         """
+        return float(np.concatenate([self.s, self.a])[self._position(key)])
+
+    def standard_error(self, key: str) -> float:
+        """The standard error of a unit by name or short id, as ``parameters[key]`` takes it (NaN:
+        not estimated, or not known); KeyError as ``parameters[key]``."""
+        k = self._position(key)
+        return math.nan if self.se is None else float(self.se[k])
+
+    def _position(self, key: str) -> int:
+        """The position of the unit ``key`` (name or short id) in ``[s, a]``; KeyError if none."""
         if not isinstance(key, str):
             raise KeyError(f"parameter keys are unit names or short ids (str), got {key!r}")
-        for values, names, ids, what in ((self.a, self.animation_names, self.animation_ids, "animation unit"),
-                                         (self.s, self.shape_names, self.shape_ids, "shape unit")):
+        for offset, names, ids, what in ((len(self.s), self.animation_names, self.animation_ids, "animation unit"),
+                                         (0, self.shape_names, self.shape_ids, "shape unit")):
             try:
-                return float(values[lookup_unit(key, names, ids, what)])
+                return offset + lookup_unit(key, names, ids, what)
             except InputError:
                 pass
         raise KeyError(f"unknown parameter {key!r}: a short id ({self.shape_ids[0]} … {self.shape_ids[-1]} for "
@@ -100,7 +110,8 @@ class FitParameters:
 
     @property
     def standard_errors(self) -> dict[str, float]:
-        """The standard error of every unit by short id (NaN: not estimated; empty: not known)."""
+        """The standard error of every unit by short id (NaN: not estimated; empty: not known; by name:
+        :meth:`standard_error`)."""
         if self.se is None:
             return {}
         return {k: float(v) for k, v in zip(self.shape_ids + self.animation_ids, self.se, strict=True)}
