@@ -595,3 +595,21 @@ def test_a_corrupt_surrey_face_model_leaves_the_baselines_out_with_a_line(tmp_pa
     assert len(lines) == 2 and all(f"{bad}: the Surrey Face Model files cannot be read" in line for line in lines
                                    if "it needs" not in line)
     assert available_baselines(tmp_path / "none", lines.append) == () and "no Surrey Face Model in" in lines[-1]
+
+
+@needs_aflw
+def test_the_terminal_shows_the_photo_path_table(tmp_path, model, capsys):
+    """The CLI's AFLW output ends with the photo path's table when there is one (it was only in the
+    JSON and report.md)."""
+    from candidefit.cli.evaluate import _print_aflw
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+
+    folder = _small_copy(tmp_path, rows=2)
+    summary, _ = run_aflw(AflwConfig(aflw=folder, sets=("pt3d68",), variants=("A6-WP",), photos=False), model,
+                          warn=lambda _m: None)
+    summary["photos"] = {"images": 1, "detectors": {}, "rows": [
+        {"image": "image00050.jpg", "detector": "dlib", "yaw_gt": 1.0, "pitch_gt": 2.0, "roll_gt": 3.0, "yaw": 1.5,
+         "pitch": 2.5, "roll": 3.5, "geodesic_deg": 0.8}]}
+    _print_aflw(summary)
+    out = capsys.readouterr().out
+    assert "The photo path (DLT-S-λ): 1 image" in out and "image00050.jpg" in out and "0.8" in out

@@ -275,11 +275,14 @@ def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the f
 
 def _print_aflw(summary: dict) -> None:
     """The AFLW tables on stdout."""
-    from candidefit.evaluation.aflw_report import aflw_tables
+    from candidefit.evaluation.aflw_report import aflw_tables, photo_table, photo_title
 
     con = console()
     for title, (headers, rows) in aflw_tables(summary).items():
         con.print(table(title, headers, rows))
+    photos = summary.get("photos")
+    if photos and photos["rows"]:
+        con.print(table(photo_title(photos), *photo_table(photos)))
     if summary["skipped"]:
         con.print(f"[yellow]{summary['skipped']} rows skipped[/yellow] (see the warnings)")
     con.print(f"{summary['faces']} faces × {len(summary['landmarks'])} landmark set(s) in "

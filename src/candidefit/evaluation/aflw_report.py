@@ -12,8 +12,8 @@ import numpy as np
 from candidefit.evaluation.aflw_data import angle_error_deg
 from candidefit.evaluation.report import _fmt, _images, _pct, _plt, _save, _title, markdown_table, table_csv, write_run
 
-__all__ = ["aflw_tables", "uncertainty_table", "aflw_markdown_report", "plot_aflw_geodesic", "plot_aflw_bins",
-           "plot_aflw_pitch", "write_aflw_report"]
+__all__ = ["aflw_tables", "photo_table", "photo_title", "uncertainty_table", "aflw_markdown_report",
+           "plot_aflw_geodesic", "plot_aflw_bins", "plot_aflw_pitch", "write_aflw_report"]
 
 #: The methods of the headline table and the pitch-error plot.
 KEY_METHODS = ("DLT-S-lambda", "A6-WP", "eos", "solvepnp")
@@ -80,7 +80,14 @@ def uncertainty_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     return headers, rows
 
 
-def _photo_table(photos: dict) -> tuple[list[str], list[list[str]]]:
+def photo_title(photos: dict) -> str:
+    """The photo path's heading: ``The photo path (DLT-S-λ): 9 images``."""
+    n = photos["images"]
+    return f"The photo path (DLT-S-λ): {n} image{'s' if n != 1 else ''}"
+
+
+def photo_table(photos: dict) -> tuple[list[str], list[list[str]]]:
+    """The photo path's table: per image and detector the angles (the ``.mat``'s) and the error."""
     rows = [[r["image"], r["detector"]] + [f"{_fmt(r.get(a))} ({_fmt(r[f'{a}_gt'])})" for a in ("yaw", "pitch", "roll")]
             + [_fmt(r.get("geodesic_deg")) if "error" not in r else r["error"]] for r in photos["rows"]]
     return ["image", "detector", "yaw° (.mat)", "pitch° (.mat)", "roll° (.mat)", "geodesic error°"], rows
@@ -183,8 +190,8 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                              "pitch_error": "pitch error against yaw"})
     photos = summary.get("photos")
     if photos and photos["rows"]:
-        parts += [f"## The {photos['images']} images through the photo path (DLT-S-λ)", "",
-                  markdown_table(*_photo_table(photos)), "",
+        parts += [f"## {photo_title(photos)}", "",
+                  markdown_table(*photo_table(photos)), "",
                   "; ".join(f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic "
                             f"median {_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), ""]
     return "\n".join(parts)
