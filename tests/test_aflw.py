@@ -613,3 +613,22 @@ def test_the_terminal_shows_the_photo_path_table(tmp_path, model, capsys):
     _print_aflw(summary)
     out = capsys.readouterr().out
     assert "The photo path (DLT-S-λ): 1 image" in out and "image00050.jpg" in out and "0.8" in out
+
+
+@needs_aflw
+def test_read_aflw_says_of_a_landmark_row_without_a_pose_and_of_two_image_sizes(tmp_path):
+    """A landmark row whose id no pose row has, and a face whose two landmark files give other image
+    sizes: each skipped once with a line naming file and line (they were ignored, or the first
+    file's size used)."""
+    folder = _small_copy(tmp_path)
+    pose = folder / "pose_gt.csv"
+    lines = pose.read_text(encoding="utf-8").splitlines(keepends=True)
+    lone = lines[6].split(",")[lines[0].split(",").index("id")]
+    pose.write_text("".join(lines[:6]), encoding="utf-8")  # the 6th face has landmarks, no pose
+    rid = _set_cell(folder / "landmarks_reannotated68.csv", 2, "height", "900")
+    warned: list[str] = []
+    data = read_aflw(folder, warn=warned.append)
+    assert len(data.faces) == 4 and len(data.skipped) == 2 and len(warned) == 2
+    assert warned[0] == (f"{pose}:2: skipping row ({rid}): its landmark files give other image sizes: 450 x 450, "
+                         "450 x 900")
+    assert warned[1] == f"{folder / 'landmarks_pt3d68.csv'}:7: skipping row ({lone}): no pose in pose_gt.csv"

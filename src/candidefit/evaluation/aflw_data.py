@@ -165,7 +165,7 @@ def _pose_row(cells, col, line) -> AflwPose:
                     line)
 
 
-def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int]]:
+def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int], int]:
     w, h = number(cells, col, "width"), number(cells, col, "height")
     if not (w == int(w) and h == int(h) and w >= 1 and h >= 1):
         raise ValueError(f"image size {w:g} x {h:g} is not whole positive pixels")
@@ -173,7 +173,7 @@ def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int]]:
     why = point_outside(pts, (int(w), int(h)), _OUTSIDE_MARGIN, one_based=True)
     if why:
         raise ValueError(why)
-    return pts, (int(w), int(h))
+    return pts, (int(w), int(h)), line
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
@@ -194,19 +194,35 @@ def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str]
         path = folder / LANDMARK_FILES[s]
         marks[s], rows[LANDMARK_FILES[s]] = good_rows(path, ("id", "width", "height") + _COORDS, "AFLW landmark",
                                                       "id", _landmark_row, skipped, warn)
-    faces = []
-    counted = {r.name for r in skipped}  # a face whose landmark row was skipped: counted once
-    for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
-        lacking = [s for s in sets if pid not in marks[s]]
-        if lacking:
-            if pid not in counted:
-                why = "an empty id" if not pid else f"no landmarks in {LANDMARK_FILES[lacking[0]]}"
-                skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, why)
-            continue
-        faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in sets}, marks[sets[0]][pid][1]))
+    faces = _joined(folder, poses, marks, skipped, warn)
     if not faces:
         raise InputError("no usable face in the AFLW folder", folder)
     return AflwData(tuple(faces), tuple(skipped), rows)
+
+
+def _joined(folder: Path, poses: dict, marks: dict, skipped: list, warn: Callable[[str], None]) -> list[AflwFace]:
+    """The faces with a pose row and a landmark row of the same image size in every set of
+    ``marks``, by ``index``; a row without the others, or of another size, is skipped, once per face."""
+    counted = {r.name for r in skipped}  # a face a bad row of one file left out: counted once
+    faces = []
+    for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
+        lacking = [s for s in marks if pid not in marks[s]]
+        sizes = sorted({marks[s][pid][1] for s in marks if pid in marks[s]})
+        if lacking or len(sizes) > 1:
+            if pid not in counted:
+                why = ("an empty id" if not pid else f"no landmarks in {LANDMARK_FILES[lacking[0]]}" if lacking
+                       else "its landmark files give other image sizes: " + ", ".join(f"{w} x {h}" for w, h in sizes))
+                skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, why)
+                counted.add(pid)
+            continue
+        first = next(iter(marks))
+        faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in marks}, marks[first][pid][1]))
+    for s, rows in marks.items():  # a landmark row of no pose row
+        for pid, (_, _, line) in rows.items():
+            if pid not in poses and pid not in counted:
+                skip_row(skipped, warn, folder / LANDMARK_FILES[s], line, pid, f"no pose in {POSE_FILE}")
+                counted.add(pid)
+    return faces
 
 
 def protocol_faces(faces: Sequence[AflwFace], n: int | None = None) -> list[AflwFace]:
