@@ -253,9 +253,10 @@ def test_quiet_forks_hold_the_parents_signals_back(name):
 
 
 def test_a_signal_inside_a_finalizer_is_raised_after_it():
-    """A SIGTERM that arrives while a ``__del__`` runs is raised once the finalizer is done: raised
-    inside it, Python prints "Exception ignored in ... __del__" and the signal is lost (seen at the
-    end of a fit, in llvmlite's finalizer)."""
+    """A SIGTERM that arrives while a ``__del__`` runs is raised once the finalizer is done (the
+    watchdog sends it again; without one it is raised there as before): raised inside it, Python
+    prints "Exception ignored in ... __del__" and the signal is lost (seen at the end of a fit, in
+    llvmlite's finalizer)."""
     import gc
     import signal
 
@@ -269,9 +270,13 @@ def test_a_signal_inside_a_finalizer_is_raised_after_it():
             done.extend(range(1000))  # a few bytecodes after the signal, still in the finalizer
             done.append("end")
 
-    with pytest.raises(Interrupted) as exc, signals_raise():
-        x = Finalized()
-        del x
-        gc.collect()
-        time.sleep(5)  # the signal comes back within 0.1 s
+    outer = signal.set_wakeup_fd(-1)  # an earlier test's (asyncio's) wake-up fd would keep the watchdog off
+    try:
+        with pytest.raises(Interrupted) as exc, signals_raise():
+            x = Finalized()
+            del x
+            gc.collect()
+            time.sleep(5)  # the signal comes back within 0.1 s
+    finally:
+        signal.set_wakeup_fd(outer)
     assert exc.value.signum == signal.SIGTERM and done[-1] == "end"

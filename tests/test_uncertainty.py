@@ -15,7 +15,7 @@ from candidefit.evaluation.uncertainty import coverage, unit_errors
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.result import FitResult
 from candidefit.fit.uncertainty import calibration
-from candidefit.photo.rows import result_columns, se_columns
+from candidefit.photo.rows import POSE_SE_COLUMNS, result_columns, se_columns
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -53,7 +53,8 @@ def test_standard_errors_api_json_and_columns(model):
     np.testing.assert_array_equal(back.parameters.se, p.se)
     assert back.parameters.undetermined == p.undetermined and back.to_dict() == d
     cols = result_columns(r, model)
-    assert [c for c in cols if c.endswith("_se")] == se_columns(model) and len(se_columns(model)) == 79
+    assert [c for c in cols if c.endswith("_se")] == list(POSE_SE_COLUMNS) + se_columns(model)
+    assert len(se_columns(model)) == 79 and cols["yaw_deg_se"] == pytest.approx(r.pose.standard_errors[0])
     assert cols["AUV11_se"] == pytest.approx(se["AUV11"]) and cols["SU0_se"] == pytest.approx(se["SU0"])
     assert set(p.undetermined) <= set(se) and list(se)[:2] == ["SU0", "SU1"]  # one convention: short ids
 

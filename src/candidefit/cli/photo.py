@@ -327,7 +327,8 @@ class _PhotoJob(_Tally):
         for k, (path, outcome) in enumerate(fits):
             if isinstance(outcome, Exception):
                 self.n_failed += 1
-                error_line(_input_error(sources[k], outcome) + _not_a_photo_hint(sources[k]))
+                hint = _not_a_photo_hint(sources[k]) if self.detector is not None else ""  # not --landmarks
+                error_line(_input_error(sources[k], outcome) + hint)
                 self.entries.append({"image": None if path is None else stored_path(path), "faces": [], **self.used,
                                      **notes[k], "error": str(outcome)})
                 continue

@@ -43,9 +43,10 @@ class _RaisingHandler:
         self.pending: int | None = None
         self.calls = 0  # signals handled (the watchdog's count of those that reached Python)
         self.resend: int | None = None  # a signal that came during a finalizer, for the watchdog to send again
+        self.watched = False  # a watchdog runs (and can send it)
 
     def __call__(self, signum, frame):
-        if _in_finalizer(frame):  # raised there it would be "ignored" (printed, and the signal lost):
+        if self.watched and _in_finalizer(frame):  # raised there it would be "ignored" (printed, lost):
             self.resend = int(signum)  # the watchdog sends it again in a moment
             self.calls += 1
             return
@@ -92,6 +93,7 @@ class _Watchdog:
         except OSError:
             self._stderr = None
         threading.Thread(target=self._run, name="candidefit-signals", daemon=True).start()
+        handler.watched = True
 
     @classmethod
     def start(cls, handler: _RaisingHandler, on_stuck: Callable[[int], None] | None) -> _Watchdog | None:
@@ -134,6 +136,7 @@ class _Watchdog:
 
     def close(self) -> None:
         self._closed = True  # nothing to watch any more (a signal now reaches the handler, or the restored one)
+        self._handler.watched = False
         signal.set_wakeup_fd(-1)
         os.write(self._w, b"\0")  # the thread's stop mark (forked children hold the pipe open too)
         os.close(self._w)
