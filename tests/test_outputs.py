@@ -37,7 +37,6 @@ from candidefit.photo.outputs import MAX_NAME_BYTES, check_output_dir, output_na
 from candidefit.photo.pipeline import fit_image  # noqa: E402
 from candidefit.util.atomic import TMP_PREFIX, remove_stale_temp_files  # noqa: E402
 from candidefit.util.files import read_regular_file  # noqa: E402
-from candidefit.util.signals import Interrupted  # noqa: E402
 from forked_cli import run_cli  # noqa: E402
 
 BAD = os.fsdecode(b"caf\xff")  # a name that is not UTF-8 (os.fsdecode's surrogate escape)
@@ -566,10 +565,11 @@ def test_track_interrupted_keeps_a_partial_table_and_the_old_set(small_photo, mo
         if index == 3:
             raise KeyboardInterrupt
 
-    with pytest.raises(Interrupted) as stopped:  # the frames done are kept, and the interruption raised
+    with pytest.raises(KeyboardInterrupt) as stopped:  # the frames done are kept, and the interruption raised
         track_video(clip, det, out, model=model, method="A6-WP", camera="weak", on_frame=stop_at_4)
     part = stopped.value.partial
-    assert stopped.value.signum == signal.SIGINT and part.interrupted == signal.SIGINT
+    assert type(stopped.value) is KeyboardInterrupt  # plain: a script it stops exits 130
+    assert part.interrupted == signal.SIGINT
     assert not part.complete and part.n_frames == 4
     assert part.summary()["interrupted_by"] == "SIGINT"
     names = check_set(out / "clip_track.partial.json")
@@ -613,7 +613,7 @@ def test_track_interrupted_while_finishing_keeps_a_partial_table(small_photo, mo
         raise KeyboardInterrupt  # Ctrl-C while the overlay video is read back
 
     monkeypatch.setattr(imaging, "count_video_frames", interrupted)
-    with pytest.raises(Interrupted) as stopped:
+    with pytest.raises(KeyboardInterrupt) as stopped:
         track_video(clip, DlibDetector(upsample=0), out, model=model, method="A6-WP", camera="weak")
     res = stopped.value.partial
     assert not res.complete and res.n_frames == 3 and res.files["video"] is None

@@ -252,31 +252,39 @@ def test_quiet_forks_hold_the_parents_signals_back(name):
         signal.signal(signal.SIGINT, before)
 
 
-def test_a_signal_inside_a_finalizer_is_raised_after_it():
-    """A SIGTERM that arrives while a ``__del__`` runs is raised once the finalizer is done (the
-    watchdog sends it again; without one it is raised there as before): raised inside it, Python
-    prints "Exception ignored in ... __del__" and the signal is lost (seen at the end of a fit, in
-    llvmlite's finalizer)."""
+@pytest.mark.parametrize("where", ["__del__", "weakref callback"])
+def test_a_signal_inside_a_finalizer_is_raised_after_it(where):
+    """A SIGTERM raised in a ``__del__`` or a weakref callback, where Python can only print it
+    ("Exception ignored in ...") and the signal was lost, is sent again by the watchdog and raised
+    after it (seen at the end of a fit, in llvmlite's finalizer, and in batch, in a WeakSet's
+    callback)."""
     import gc
     import signal
+    import weakref
 
     from candidefit.util.signals import Interrupted, signals_raise
 
-    done = []
+    def work():
+        signal.raise_signal(signal.SIGTERM)  # raised here, it ends the finalizer: Python can only print it
 
     class Finalized:
         def __del__(self):
-            signal.raise_signal(signal.SIGTERM)
-            done.extend(range(1000))  # a few bytecodes after the signal, still in the finalizer
-            done.append("end")
+            work()
+
+    class Plain:
+        pass
 
     outer = signal.set_wakeup_fd(-1)  # an earlier test's (asyncio's) wake-up fd would keep the watchdog off
+    hook = sys.unraisablehook
     try:
         with pytest.raises(Interrupted) as exc, signals_raise():
-            x = Finalized()
+            x = Finalized() if where == "__del__" else Plain()
+            ref = weakref.ref(x, lambda _r: work()) if where != "__del__" else None
             del x
             gc.collect()
             time.sleep(5)  # the signal comes back within 0.1 s
+        assert ref is None or ref() is None
     finally:
         signal.set_wakeup_fd(outer)
-    assert exc.value.signum == signal.SIGTERM and done[-1] == "end"
+    assert exc.value.signum == signal.SIGTERM  # sent again and raised in the sleep: not lost, not printed
+    assert sys.unraisablehook is hook  # put back

@@ -210,8 +210,9 @@ def track_video(
     fit (:class:`~candidefit.fit.options.Experiment`, not a user option).
     Interrupted (KeyboardInterrupt, or SIGTERM inside
     :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
-    ``NAME_track.partial.json`` (no video) and :class:`~candidefit.util.signals.Interrupted` is
-    raised with their TrackResult (``complete`` False) as ``partial``. InputError for a
+    ``NAME_track.partial.json`` (no video) and the interruption raised (KeyboardInterrupt; SIGTERM:
+    :class:`~candidefit.util.signals.Interrupted`) with their TrackResult (``complete`` False) as
+    ``partial``. InputError for a
     photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
     folder that cannot be written, or an overlay video that reads back short (nothing of the set
     is then written).
@@ -259,8 +260,18 @@ def track_video(
             _warn_variable_rate(video, [r["time_s"] for r in loop.rows], fps)
         result = out.commit(loop, wlist, interrupted)
         if not result.complete:  # kept, and the interruption goes on to the caller
-            raise Interrupted(result.interrupted or signal.SIGINT, partial=result)
+            raise _interruption(result)
         return result
+
+
+def _interruption(result: TrackResult) -> KeyboardInterrupt:
+    """What an interrupted :func:`track_video` raises, ``partial`` the frames it kept: for SIGINT a
+    plain KeyboardInterrupt (a script stopped by it exits 130, as for any Ctrl-C), else
+    :class:`~candidefit.util.signals.Interrupted`."""
+    signum = result.interrupted or signal.SIGINT
+    exc = KeyboardInterrupt() if signum == signal.SIGINT else Interrupted(signum)
+    exc.partial = result  # type: ignore[attr-defined]  # the one attribute a caller reads
+    return exc
 
 
 #: Frame intervals that spread by more than this fraction of their median (+ 1 ms of timestamp

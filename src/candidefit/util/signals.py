@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 __all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred", "quiet_forks"]
 
@@ -16,12 +17,10 @@ __all__ = ["Interrupted", "signal_of", "signals_raise", "signals_deferred", "qui
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived; ``signum`` says which (exit status ``128 + signum``); ``partial``:
-    what the interrupted call kept (:func:`~candidefit.photo.tracking.track_video`'s partial result)."""
+    """SIGINT or SIGTERM arrived; ``signum`` says which (exit status ``128 + signum``)."""
 
-    def __init__(self, signum: int, partial: object = None):
+    def __init__(self, signum: int):
         self.signum = int(signum)
-        self.partial = partial
         super().__init__(signal.Signals(signum).name)
 
 
@@ -42,14 +41,8 @@ class _RaisingHandler:
         self.depth = 0
         self.pending: int | None = None
         self.calls = 0  # signals handled (the watchdog's count of those that reached Python)
-        self.resend: int | None = None  # a signal that came during a finalizer, for the watchdog to send again
-        self.watched = False  # a watchdog runs (and can send it)
 
-    def __call__(self, signum, frame):
-        if self.watched and _in_finalizer(frame):  # raised there it would be "ignored" (printed, lost):
-            self.resend = int(signum)  # the watchdog sends it again in a moment
-            self.calls += 1
-            return
+    def __call__(self, signum, frame):  # noqa: ARG002 - signal handler API
         self.calls += 1
         if self.depth and self.pending is None:
             self.pending = int(signum)
@@ -59,15 +52,8 @@ class _RaisingHandler:
 
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-def _in_finalizer(frame) -> bool:
-    """Whether ``frame`` runs inside a ``__del__`` (a garbage collection's finalizer)."""
-    while frame is not None:
-        if frame.f_code.co_name == "__del__":
-            return True
-        frame = frame.f_back
-    return False
+#: The byte that wakes the watchdog to send a signal again (no signal's number).
+_RESEND = b"\xff"
 
 
 def _in_main_thread() -> bool:
@@ -88,12 +74,12 @@ class _Watchdog:
     def __init__(self, handler: _RaisingHandler, on_stuck: Callable[[int], None] | None, r: int, w: int):
         self._handler, self._on_stuck, self._r, self._w = handler, on_stuck, r, w
         self._closed = False
+        self._resend: int | None = None  # a signal Python could only print (catch_unraisable)
         try:  # stderr as it is now: the C call may have pointed fd 2 elsewhere (OpenCV's chatter silenced)
             self._stderr: int | None = os.dup(2)
         except OSError:
             self._stderr = None
         threading.Thread(target=self._run, name="candidefit-signals", daemon=True).start()
-        handler.watched = True
 
     @classmethod
     def start(cls, handler: _RaisingHandler, on_stuck: Callable[[int], None] | None) -> _Watchdog | None:
@@ -129,14 +115,27 @@ class _Watchdog:
                         self._on_stuck(signum)
                     os._exit(128 + signum)
                 time.sleep(0.05)
-            if self._handler.resend is not None and not self._closed:
-                time.sleep(0.02)  # the finalizer is done by then (else it comes back here)
-                signum, self._handler.resend = self._handler.resend, None
+            if self._resend is not None and not self._closed:
+                time.sleep(0.02)  # the finalizer or callback is done by then (else it comes back here)
+                signum, self._resend = self._resend, None
                 signal.pthread_kill(threading.main_thread().ident or 0, signum)
+
+    def catch_unraisable(self, previous: Callable) -> Callable:
+        """A ``sys.unraisablehook`` that takes an :class:`Interrupted` Python could only print (raised
+        in a ``__del__`` or a weakref callback, and lost) and sends its signal again in a moment."""
+        def hook(unraisable) -> None:
+            exc = unraisable.exc_value
+            if not isinstance(exc, Interrupted) or self._closed:
+                return previous(unraisable)
+            self._resend = exc.signum
+            with suppress(OSError):
+                os.write(self._w, _RESEND)
+            return None
+
+        return hook
 
     def close(self) -> None:
         self._closed = True  # nothing to watch any more (a signal now reaches the handler, or the restored one)
-        self._handler.watched = False
         signal.set_wakeup_fd(-1)
         os.write(self._w, b"\0")  # the thread's stop mark (forked children hold the pipe open too)
         os.close(self._w)
@@ -155,16 +154,20 @@ def signals_raise(on_stuck: Callable[[int], None] | None = None) -> Iterator[Non
     handler = current if isinstance(current, _RaisingHandler) else _RaisingHandler()
     old: dict = {}
     watchdog = None
+    unraisable = sys.unraisablehook
     try:
         old = {s: signal.signal(s, handler) for s in _SIGNALS}
         # a signal while the watchdog starts (inside Thread.start's locks) is raised once it is up:
         # raised in there it broke threading's lock ("release unlocked lock")
         with signals_deferred():
             watchdog = _Watchdog.start(handler, on_stuck) if outermost else None
+            if watchdog is not None:
+                sys.unraisablehook = watchdog.catch_unraisable(unraisable)
         yield
     finally:  # a signal from here on still raises Interrupted, in this finally (callers catch it outside)
         if watchdog is not None:
             watchdog.close()
+            sys.unraisablehook = unraisable
         for s, h in old.items():
             signal.signal(s, h)
 
