@@ -96,6 +96,11 @@ def test_a_bad_face_is_its_error_and_the_workers_stay(model, faces):
                                              r"array: pass \[landmarks\] for one face$") as exc:
             fitter.fit_many(lms[0])
         assert exc.value.param == "batch"
+        with pytest.raises(InputError, match=r"got one face's 68 points: pass \[landmarks\] for one face$"):
+            fitter.fit_many(lms[0].tolist())
+        with pytest.raises(InputError, match=r"got one \(landmarks, image_size\) pair: pass \[\(landmarks, "
+                                             r"image_size\)\] for one face$"):
+            fitter.fit_many((lms[0], IMAGE_SIZE))
         with pytest.raises(InputError, match="jobs must be"):
             fitter.start_workers(True)
         first = pool.pids

@@ -89,6 +89,26 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     return f_all
 
 
+def _check_not_one_face(batch) -> None:
+    """InputError when ``batch`` of :meth:`Fitter.fit_many` is one face: an (M, 2) array or list of
+    points (its rows would be taken as faces), or a ``(landmarks, image_size)`` pair."""
+    if isinstance(batch, np.ndarray) and batch.ndim == 2:
+        raise InputError(f"batch must hold one landmark array per face, got one {batch.shape} array: pass "
+                         "[landmarks] for one face", param="batch")
+    if not isinstance(batch, (list, tuple)) or len(batch) < 2:
+        return
+    if all(_is_point(p) for p in batch):
+        raise InputError(f"batch must hold one landmark array per face, got one face's {len(batch)} points: pass "
+                         "[landmarks] for one face", param="batch")
+    if isinstance(batch, tuple) and len(batch) == 2 and np.ndim(batch[0]) == 2 and _is_point(batch[1]):
+        raise InputError("batch must hold one entry per face, got one (landmarks, image_size) pair: pass "
+                         "[(landmarks, image_size)] for one face", param="batch")
+
+
+def _is_point(p) -> bool:
+    return isinstance(p, (list, tuple)) and len(p) == 2 and all(isinstance(v, (int, float, np.number)) for v in p)
+
+
 def _some(indices: np.ndarray, most: int = 10) -> str:
     """``[0, 1, 2]``, or the first ``most`` and how many more: ``[0, …, 9] and 58 more``."""
     shown = indices.tolist()[:most]
@@ -392,9 +412,7 @@ class Fitter:
         """
         from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
 
-        if isinstance(batch, np.ndarray) and batch.ndim == 2:  # one face's array: its rows are no faces
-            raise InputError(f"batch must hold one landmark array per face, got one {batch.shape} array: "
-                             "pass [landmarks] for one face", param="batch")
+        _check_not_one_face(batch)
         jobs = None if jobs is None else capped_jobs(jobs)
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
