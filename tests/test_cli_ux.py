@@ -720,3 +720,9 @@ def test_fit_of_a_landmark_file_says_to_give_it_as_landmarks(capsys, tmp_path):
     pts.write_text("version: 1\nn_points: 1\n{\n1 2\n}\n")
     code, _, err = _run(capsys, ["fit", str(pts)])
     assert code == 2 and err.endswith(f"(a landmark file? fit it with --landmarks {pts})\n")
+    result = tmp_path / "a.json"  # one of candidefit's results: view it
+    result.write_text('{"candidefit_version": "0.1.0", "faces": []}')
+    code, _, err = _run(capsys, ["fit", str(result)])
+    assert code == 2 and err.endswith(f"(a candidefit result: candidefit view {result} shows it)\n")
+    code, _, err = _run(capsys, ["fit", "--landmarks", str(pts), "--image-size", "100", "100"])
+    assert code == 2 and "--landmarks" not in err.split(": ", 2)[-1], err  # given as landmarks: no hint

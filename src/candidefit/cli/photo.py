@@ -10,6 +10,7 @@ one JSON object: the input's, or ``{"images": [...]}`` (``{"videos": [...]}``) f
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import suppress
 from dataclasses import replace
 from pathlib import Path
 
@@ -101,13 +102,18 @@ def _input_error(source, exc: Exception) -> str:
 
 
 def _not_a_photo_hint(source) -> str:
-    """What to do with an IMAGE argument that is a landmark file or a folder (else nothing)."""
+    """What to do with an IMAGE argument that is a folder, one of candidefit's results or a landmark
+    file (else nothing)."""
     path = Path(source)
     if path.is_dir():
         return f" (a folder of photos: candidefit batch {source} fits every photo in it)"
-    if path.suffix.lower() in (".pts", ".json", ".csv") and path.is_file():
-        return f" (a landmark file? fit it with --landmarks {source})"
-    return ""
+    if path.suffix.lower() not in (".pts", ".json", ".csv") or not path.is_file():
+        return ""
+    with suppress(OSError, UnicodeDecodeError):
+        head = path.read_text(encoding="utf-8")[:4096]
+        if '"faces"' in head or '"video"' in head or head.startswith("frame,"):
+            return f" (a candidefit result: candidefit view {source} shows it)"
+    return f" (a landmark file? fit it with --landmarks {source})"
 
 
 MeshFrameOpt = typer.Option("y-up", "--mesh-frame", help="Axes of the meshes: y-up (Blender, three.js) or camera "
