@@ -553,6 +553,7 @@ def test_the_nine_images_through_the_photo_path_with_their_mat_pose(model):
 def test_a_bad_mat_or_photo_of_the_photo_path_is_left_out_with_one_line(model, tmp_path, monkeypatch):
     """A .mat scipy cannot read, one whose Pose_Para is short or NaN, and a truncated photo: each one
     warning line naming the file, the other images go on (no traceback, no NaN turned into 180°)."""
+    pytest.importorskip("dlib")  # a detector to run the photo path with
     import scipy.io
 
     import candidefit.photo.pipeline as pipeline
@@ -583,18 +584,19 @@ def test_a_bad_mat_or_photo_of_the_photo_path_is_left_out_with_one_line(model, t
 def test_a_corrupt_surrey_face_model_leaves_the_baselines_out_with_a_line(tmp_path):
     """A truncated sfm_shape_3448.bin: eos and solvePnP are left out before any fit, each with one
     line saying why (they failed on every face, only the JSON's errors said so)."""
-    from candidefit.evaluation.aflw import available_baselines
+    from candidefit.evaluation.aflw import _sfm_problem, available_baselines
 
     if not (EOS_DIR / "sfm_shape_3448.bin").is_file():
         pytest.skip(f"no Surrey Face Model in {EOS_DIR}")
     bad = tmp_path / "eos-sfm"
     shutil.copytree(EOS_DIR, bad)
     (bad / "sfm_shape_3448.bin").write_bytes((bad / "sfm_shape_3448.bin").read_bytes()[:1000])
+    assert _sfm_problem(bad).startswith(f"{bad}: the Surrey Face Model files cannot be read")
+    assert _sfm_problem(tmp_path / "none") == f"no Surrey Face Model in {tmp_path / 'none'} (sfm_shape_3448.bin)"
+    assert _sfm_problem(EOS_DIR) is None
     lines: list[str] = []
-    assert available_baselines(bad, lines.append) == ()
-    assert len(lines) == 2 and all(f"{bad}: the Surrey Face Model files cannot be read" in line for line in lines
-                                   if "it needs" not in line)
-    assert available_baselines(tmp_path / "none", lines.append) == () and "no Surrey Face Model in" in lines[-1]
+    assert available_baselines(bad, lines.append) == () and len(lines) == 2  # one line each (or: an extra missing)
+    assert all(f"{bad}: the Surrey Face Model files cannot be read" in line for line in lines if "it needs" not in line)
 
 
 @needs_aflw
