@@ -222,12 +222,13 @@ def lookup_unit(name, names, ids, what, path=None) -> int:
     name alone, ``Jaw drop``, where no other unit has it; case and spaces ignored) in ``ids`` or
     ``names``; InputError naming it (and ``path``) if none."""
     key = _norm(name)
-    plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
-    for seq in (ids, names, plain):
+    for seq in (ids, names):
         for i, n in enumerate(seq):
-            if (_norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", "")) and (
-                    seq is not plain or plain.count(n) == 1):
+            if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
                 return i
+    plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
+    if plain.count(key) == 1:  # the name alone, of one unit only
+        return plain.index(key)
     raise InputError(f"unknown {what} {name!r} (the model has {len(names)} {what}s"
                      + (f": {', '.join(ids[:6])}{', ...' if len(ids) > 6 else ''})" if ids else ")"), path)
 
