@@ -101,6 +101,8 @@ def test_a_bad_face_is_its_error_and_the_workers_stay(model, faces):
         with pytest.raises(InputError, match=r"got one \(landmarks, image_size\) pair: pass \[\(landmarks, "
                                              r"image_size\)\] for one face$"):
             fitter.fit_many((lms[0], IMAGE_SIZE))
+        with pytest.raises(InputError, match=r"^input 0: landmarks must be a numeric array"):  # a ragged face
+            fitter.fit_many(([[1.0, 2.0], [3.0]], IMAGE_SIZE))
         with pytest.raises(InputError, match="jobs must be"):
             fitter.start_workers(True)
         first = pool.pids

@@ -204,6 +204,7 @@ def _joined(folder: Path, poses: dict, marks: dict, skipped: list, warn: Callabl
     """The faces with a pose row and a landmark row of the same image size in every set of
     ``marks``, by ``index``; a row without the others, or of another size, is skipped, once per face."""
     counted = {r.name for r in skipped}  # a face a bad row of one file left out: counted once
+    first = next(iter(marks))  # the image size is the first set's (the same in every set)
     faces = []
     for pid, pose in sorted(poses.items(), key=lambda kv: kv[1].index):
         lacking = [s for s in marks if pid not in marks[s]]
@@ -215,7 +216,6 @@ def _joined(folder: Path, poses: dict, marks: dict, skipped: list, warn: Callabl
                 skip_row(skipped, warn, folder / POSE_FILE, pose.line, pid, why)
                 counted.add(pid)
             continue
-        first = next(iter(marks))
         faces.append(AflwFace(pose, {s: marks[s][pid][0] for s in marks}, marks[first][pid][1]))
     for s, rows in marks.items():  # a landmark row of no pose row
         for pid, (_, _, line) in rows.items():

@@ -295,9 +295,10 @@ def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report
 
     folder = Path(out_dir)
     if folder.is_dir():
-        with _run_set(folder, manifest) as files:
-            for name in {report, *(listed_files(folder / manifest) or {})}:
-                files.check(name)
+        with _run_set(folder, manifest) as files:  # the manifest checked (and read) here, and once below
+            listed = listed_files(folder / manifest) or {}
+            for name in {report, *listed}:
+                files.check(name, listed)
 
 
 def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mapping[str, Callable[[Path], Path]],

@@ -100,7 +100,9 @@ def _check_not_one_face(batch) -> None:
     if all(_is_point(p) for p in batch):
         raise InputError(f"batch must hold one landmark array per face, got one face's {len(batch)} points: pass "
                          "[landmarks] for one face", param="batch")
-    if isinstance(batch, tuple) and len(batch) == 2 and np.ndim(batch[0]) == 2 and _is_point(batch[1]):
+    # (object arrays: a ragged face is the fit's to refuse, by its index, not numpy's to raise on here)
+    if isinstance(batch, tuple) and len(batch) == 2 and _is_point(batch[1]) and \
+            np.asarray(batch[0], dtype=object).ndim == 2:
         raise InputError("batch must hold one entry per face, got one (landmarks, image_size) pair: pass "
                          "[(landmarks, image_size)] for one face", param="batch")
 

@@ -242,8 +242,7 @@ def _held_back() -> Iterator[None]:
             yield
         return
     received: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: received.append(signum))
-                for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, lambda signum, frame: received.append(signum)) for s in _SIGNALS}
     try:
         yield
     finally:
