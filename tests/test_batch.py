@@ -538,6 +538,10 @@ def test_fingerprint_and_manifest(tmp_path):
     with pytest.raises(InputError, match=r"other settings \(every 1 there, 3 now\)") as exc:
         _check_fingerprint(tmp_path, m2, other.fingerprint(), other.fingerprint_fields())
     assert exc.value.param == "out"
+    scored = BatchConfig(min_score=5.0)  # a setting given there only reads "not set" now, not None
+    with pytest.raises(InputError, match=r"other settings \(min_score 5.0 there, not set now\)"):
+        _check_fingerprint(tmp_path, {"fingerprint": scored.fingerprint(), "settings": scored.fingerprint_fields()},
+                           base.fingerprint(), base.fingerprint_fields())
     (tmp_path / a.key).parent.mkdir()
     (tmp_path / a.key).write_bytes(b"")
     (tmp_path / "mine.txt").write_text("kept")

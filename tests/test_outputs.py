@@ -345,6 +345,30 @@ def test_a_manifest_needs_candidefit_version_and_a_listed_file_its_bytes(einstei
         assert len(check_set(Path(write_outputs(einstein_fit, out, model=model)["outputs"]["json"]))) == 3
 
 
+def test_an_edited_manifest_is_refused_and_a_reformatted_one_is_not(einstein_fit, model, tmp_path):
+    """``NAME.json`` records its own digest (``outputs.manifest_sha256``, of its content): a value the
+    user changed or added is refused, the line naming the files to remove with it; the same content
+    re-indented is not."""
+    doc = write_outputs(einstein_fit, tmp_path, model=model)
+    path = tmp_path / "einstein.json"
+    assert json.loads(path.read_text())["outputs"]["manifest_sha256"] == doc["outputs"]["manifest_sha256"]
+    path.write_text(json.dumps(json.loads(path.read_text()), indent=4, sort_keys=True))  # the same content
+    write_outputs(einstein_fit, tmp_path, model=model)
+    for edit in ({"my_note": "left eye occluded"}, {"faces": []}):
+        edited = {**json.loads(path.read_text()), **edit}
+        path.write_text(json.dumps(edited))
+        before = _contents(tmp_path)
+        with pytest.raises(InputError) as err:
+            write_outputs(einstein_fit, tmp_path, model=model)
+        assert str(err.value) == (f"{path}: changed since candidefit wrote it, and the output would replace it: "
+                                  "remove it and the files it lists (einstein_overlay.png, einstein_face0.obj, "
+                                  "einstein_face0.ply) or write the output elsewhere")
+        assert _contents(tmp_path) == before
+        for name in ("einstein.json", *(f["name"] for f in edited["outputs"]["files"])):
+            (tmp_path / name).unlink()  # as the line says: then the run writes its set
+        write_outputs(einstein_fit, tmp_path, model=model)
+
+
 def test_a_set_replaces_its_own_files_and_never_an_input(tmp_path):
     """A rerun replaces the files its manifest (or a ``previous`` one) lists; an input at an output's
     name (a hard link here) is refused with its parameter, before any file is made."""

@@ -232,9 +232,14 @@ def _check_fingerprint(out: Path, previous: dict | None, fingerprint: str, setti
         return
     old, new = _flat(previous.get("settings", {})), _flat(settings)
     diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-    shown = ", ".join(f"{k} {old.get(k)!r} there, {new.get(k)!r} now" for k in diff[:3]) or "fingerprint"
+    shown = ", ".join(f"{k} {_said(old, k)} there, {_said(new, k)} now" for k in diff[:3]) or "fingerprint"
     raise InputError(f"holds a batch made with other settings ({shown}); use another output folder, the same "
                      "settings, or start again with resume=False", str(out), param="out")
+
+
+def _said(settings: dict, key: str) -> str:
+    """A setting's value as the fingerprint line says it: ``'A6-WP'``, ``5.0``, ``not set`` (None)."""
+    return "not set" if settings.get(key) is None else repr(settings[key])
 
 
 def _flat(d: dict, prefix: str = "") -> dict:

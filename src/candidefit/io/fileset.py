@@ -72,6 +72,19 @@ def _missing_marks(doc: dict, marks: Iterable[str]) -> list[str]:
     return [k for k in marks if not isinstance(doc.get(k), str)]
 
 
+def _own_digest(doc: dict) -> str:
+    """The sha256 of a manifest's content without ``outputs.manifest_sha256`` (keys sorted, no spaces)."""
+    outputs = {k: v for k, v in doc["outputs"].items() if k != "manifest_sha256"}
+    text = json.dumps({**doc, "outputs": outputs}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _edited(doc: dict) -> bool:
+    """Whether a manifest was changed since :meth:`FileSet.commit` wrote it (False: no digest recorded)."""
+    recorded = doc["outputs"].get("manifest_sha256")
+    return isinstance(recorded, str) and recorded != _own_digest(doc)
+
+
 def _changed(path: Path, sha256: str | None) -> bool:
     """Whether the regular file ``path`` no longer has the ``sha256`` recorded (None: not recorded)."""
     try:
@@ -132,6 +145,9 @@ class FileSet:
                 raise InputError(f"a manifest without {' and '.join(missing)} (an earlier release's, or made by "
                                  f"hand), and the output would replace it: remove it{self._its_files(doc)} or "
                                  "write the output elsewhere", path)
+            if doc is not None and _edited(doc):
+                raise InputError(f"changed since candidefit wrote it, and the output would replace it: remove "
+                                 f"it{self._its_files(doc)} or write the output elsewhere", path)
             ours = doc is not None
         else:
             listed = self._listed() if listed is None else listed
@@ -197,10 +213,13 @@ class FileSet:
         return out
 
     def commit(self, document: dict) -> Path:
-        """Write ``document`` (listing :meth:`listing` in ``outputs.files``) as the manifest and commit
-        the set; the manifest's path. InputError when a file cannot be written (the previous set stays)."""
+        """Write ``document`` (listing :meth:`listing` in ``outputs.files``) as the manifest, with its own
+        digest ``outputs.manifest_sha256``, and commit the set; the manifest's path. InputError when a
+        file cannot be written (the previous set stays)."""
         target = self.folder / self.manifest
         try:
+            as_read = json.loads(json.dumps(document, allow_nan=False))  # the keys and numbers as read back
+            document["outputs"]["manifest_sha256"] = _own_digest(as_read)
             text = json.dumps(document, indent=2, allow_nan=False) + "\n"
             with signals_deferred():
                 tmp_manifest = self._temps[self.manifest] = temp_path(self.folder, ".json")
