@@ -179,7 +179,7 @@ def _digests(folder: Path) -> dict[str, bytes]:
 def test_the_page_never_replaces_an_input_or_a_file_that_is_no_page(tmp_path, shared_dir, model_path, model, einstein,
                                                                     capsys):
     """``-o`` onto the SOURCE, the ``--background`` or any file that is not an earlier page: one line
-    naming it, exit 2, nothing touched; an earlier page is replaced (a rerun works)."""
+    naming it, exit 2, nothing touched; an earlier page is replaced (a rerun works), unless it was edited."""
     src = write_result(shared_dir, model, tmp_path)
     table = write_track(einstein[1], model, tmp_path, n=2)
     (tmp_path / "clip.mp4").write_bytes(b"a video of the user's")
@@ -199,6 +199,14 @@ def test_the_page_never_replaces_an_input_or_a_file_that_is_no_page(tmp_path, sh
     for _ in range(2):  # the default SOURCE.html: written, then replaced
         assert _run(["view", str(src), *m], capsys)[0] == 0
     assert sorted(_digests(tmp_path)) == sorted([*before, "einstein.html"])
+    page = tmp_path / "einstein.html"  # a page the user edited is refused; removed as the line says, rewritten
+    page.write_text(page.read_text().replace("</body>", "<p>my notes</p></body>"))
+    rc, err = _run(["view", str(src), *m], capsys)
+    assert rc == 2 and err == (f"candidefit: error: {page}: changed since candidefit wrote it, and the page would "
+                               "replace it: remove it or write the page elsewhere\n")
+    assert "my notes" in page.read_text()
+    page.unlink()
+    assert _run(["view", str(src), *m], capsys)[0] == 0 and "my notes" not in page.read_text()
 
 
 def _bad_result(tmp_path, shared_dir, model, edit) -> Path:

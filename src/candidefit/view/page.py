@@ -6,6 +6,7 @@ Eq. 1 as the sliders move, and per frame ``s``, ``a``, the projection, the head 
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import re
 from contextlib import suppress
@@ -107,7 +108,8 @@ def _script_json(obj: Any) -> str:
 
 
 def render_page(scene: Scene, model: CandideModel) -> str:
-    """The self-contained HTML page of ``scene`` (no network needed to open it)."""
+    """The self-contained HTML page of ``scene`` (no network needed to open it), with its own
+    digest (:func:`_page_digest`) in its generator tag."""
     from html import escape
 
     from candidefit._version import __version__
@@ -115,11 +117,25 @@ def render_page(scene: Scene, model: CandideModel) -> str:
     values = {"TITLE": escape(f"{scene.title} - candidefit view"), "VERSION": escape(__version__),
               "CSS": _asset("viewer.css"), "JS": _asset("viewer.js").replace("</", "<\\/"),
               "DATA": _script_json(page_data(scene, model))}
-    return re.sub(r"\{\{(\w+)\}\}", lambda m: values[m.group(1)], _asset("viewer.html"))
+    page = re.sub(r"\{\{(\w+)\}\}", lambda m: values[m.group(1)], _asset("viewer.html"))
+    return page.replace(_NO_DIGEST, f'data-sha256="{_page_digest(page.encode())}"', 1)
 
 
 #: How a page :func:`render_page` wrote begins (after ``<!DOCTYPE html>``): the one file a page replaces.
 _PAGE_MARK = b'<meta name="generator" content="candidefit '
+_NO_DIGEST = 'data-sha256=""'
+_DIGEST = re.compile(rb'data-sha256="([0-9a-f]{64})"')
+
+
+def _page_digest(page: bytes) -> str:
+    """The sha256 of a page with its digest attribute empty (``data-sha256=""``)."""
+    return hashlib.sha256(_DIGEST.sub(_NO_DIGEST.encode(), page, count=1)).hexdigest()
+
+
+def _edited(page: bytes) -> bool:
+    """Whether a page changed since :func:`render_page` made it (False: one without a digest)."""
+    found = _DIGEST.search(page, 0, 1024)
+    return found is not None and found.group(1).decode() != _page_digest(page)
 
 
 def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) -> None:
@@ -129,9 +145,13 @@ def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) ->
 
     check_not_input(path, inputs)
     with suppress(OSError), open(path, "rb") as f:  # none there (a folder, unreadable: the write says why)
-        if _PAGE_MARK not in f.read(1024):
+        head = f.read(1024)
+        if _PAGE_MARK not in head:
             raise InputError("not a page candidefit wrote, and the page would replace it: remove it or write the "
                              "page elsewhere", path)
+        if _edited(head + f.read()):
+            raise InputError("changed since candidefit wrote it, and the page would replace it: remove it or write "
+                             "the page elsewhere", path)
 
 
 def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
