@@ -953,3 +953,30 @@ def test_a_partition_of_an_earlier_release_reads_beside_newer_ones(in_process, t
     df = candidefit.batch.read(out)
     assert len(df) == 10 and len(df.columns) == 196
     assert df["yaw_deg_se"].isna().tolist() == [True] * 5 + [False] * 5
+
+
+def test_photos_of_one_stem_in_a_folder_get_distinct_overlay_names(tmp_path):
+    """``cam1/img001.jpg``, ``cam2/img001.jpg``, ``x.jpg``, ``x.png`` in one folder with ``--overlays``:
+    overlay sets ``img001``, ``img001-2``, ``x``, ``x-2`` as ``fit`` names them, each renaming one warning
+    line; the names follow their photos when a resume keeps the earlier chunking (one set replaced the
+    other, a different one on each run)."""
+    from candidefit.batch.plan import keep_photo_chunks, plan_units
+    from candidefit.batch.units import PhotoChunk
+    from candidefit.batch.work import BatchConfig
+
+    folder = tmp_path / "shots"
+    for rel in ("cam1/img001.jpg", "cam2/img001.jpg", "x.jpg", "x.png"):
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(b"photo")
+    warned: list[str] = []
+    units = plan_units([folder], BatchConfig(out=str(tmp_path / "o"), overlays=True), warned.append)
+    named = {f: n for u in units for f, n in zip(u.files, u.names, strict=True)}
+    assert named == {str(folder / "cam1/img001.jpg"): "img001", str(folder / "cam2/img001.jpg"): "img001-2",
+                     str(folder / "x.jpg"): "x", str(folder / "x.png"): "x-2"}
+    assert sorted(warned) == [
+        f"{folder / 'cam2/img001.jpg'}: overlay outputs named img001-2 (an earlier input has the name img001)",
+        f"{folder / 'x.png'}: overlay outputs named x-2 (an earlier input has the name x)"]
+    assert plan_units([folder], BatchConfig(out=str(tmp_path / "o")), warned.append) and len(warned) == 2
+    kept = keep_photo_chunks(units, [{"kind": PhotoChunk.__name__, "key": units[0].input_key(0), "items": 3}])
+    assert [len(u.files) for u in kept] == [3, 1]
+    assert {f: n for u in kept for f, n in zip(u.files, u.names, strict=True)} == named

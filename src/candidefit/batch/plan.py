@@ -168,9 +168,22 @@ def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
             out += same
             continue
         files = [f for w in same if isinstance(w, PhotoChunk) for f in w.files]
-        out += [PhotoChunk(same[0].input, same[0].source, c, files=tuple(files[j:j + n_old]))
+        names = tuple(n for w in same if isinstance(w, PhotoChunk) for n in w.names)
+        out += [PhotoChunk(same[0].input, same[0].source, c, files=tuple(files[j:j + n_old]), names=names[j:j + n_old])
                 for c, j in enumerate(range(0, len(files), n_old))]
     return out
+
+
+def _overlay_names(photos: list[str], warn: Callable[[str], None] | None) -> tuple[str, ...]:
+    """The overlay set names of a folder's photos, distinct as ``fit``'s (``img001``, ``img001-2`` for
+    ``cam1/img001.jpg``, ``cam2/img001.jpg``), each change said by ``warn`` (None: no overlays)."""
+    from candidefit.photo.outputs import output_names
+
+    names = output_names([Path(p).stem for p in photos])
+    for p, (_, note) in zip(photos, names, strict=True):
+        if note is not None and warn is not None:
+            warn(f"{p}: overlay {note}")
+    return tuple(name for name, _ in names)
 
 
 def _landmark_unit(source: str, slug: str, config: BatchConfig) -> LandmarkFile:
@@ -198,8 +211,9 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
                                   "NAME_overlay.png")
         if note is not None:
             warn(note)
+        names = _overlay_names(photos, warn if config.overlays else None)
         n = min(PHOTOS_PER_CHUNK, max(1, len(photos) // 16))  # a small folder: a photo per unit, spread
-        units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]))
+        units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]), names=names[k:k + n])
                                  for c, k in enumerate(range(0, len(photos), n))]
         for v in videos:  # a bad video is its own failed unit: the folder's other members are fitted
             try:

@@ -256,9 +256,11 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, f
 
 @dataclass(frozen=True)
 class PhotoChunk(WorkUnit):
-    """Photos (files of a folder, or one file), each detected and fitted (:func:`fit_image`)."""
+    """Photos (files of a folder, or one file), each detected and fitted (:func:`fit_image`); ``names``:
+    their overlay sets' names (distinct in the folder; none given: the file stems)."""
 
     files: tuple[str, ...] = ()
+    names: tuple[str, ...] = ()
 
     @property
     def n_items(self) -> int:
@@ -278,7 +280,7 @@ class PhotoChunk(WorkUnit):
         def rows_of(k: int, fit) -> list[dict[str, Any]]:
             rows = _image_rows(self, state, config, len(out), fit, self.files[k])
             if config.overlays and fit.faces:
-                state.write_overlay(fit, config, self, self.files[k])
+                state.write_overlay(fit, config, self, self.names[k] if self.names else None, self.files[k])
             return rows
 
         for path, rows in fit_each(self.files, detector, rows_of, model=state.model, options=config.options,
@@ -311,7 +313,7 @@ class LandmarkFile(WorkUnit):
                             search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
             rows = _image_rows(self, state, config, 0, fit, self.image or self.source)
             if config.overlays and fit.faces and self.image is not None:
-                state.write_overlay(fit, config, self, self.source)
+                state.write_overlay(fit, config, self, None, self.source)
             return rows
         except Exception as exc:  # noqa: BLE001 - recorded against this input
             return [face_row(state.model, self._base(0, item=self.image), error=error_message(exc))]

@@ -129,12 +129,12 @@ class WorkerState:
             self._detectors[spec] = spec.make()
         return self._detectors[spec]
 
-    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, path: str) -> None:
-        """The overlay, JSON and meshes of a photo in ``OUT/_overlays/INPUT/``
-        (:func:`candidefit.photo.outputs.write_outputs`)."""
+    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str | None, path: str) -> None:
+        """The overlay, JSON and meshes of a photo in ``OUT/_overlays/INPUT/NAME*`` (``name`` None: the
+        photo's stem; :func:`candidefit.photo.outputs.write_outputs`)."""
         from candidefit.photo.outputs import output_name, write_outputs
 
-        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=output_name(Path(path).stem)[0],
+        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=name or output_name(Path(path).stem)[0],
                       model=self.model)
 
 
