@@ -307,30 +307,24 @@ class DlibDetector:
     landmarks by its shape predictor.
 
     ``upsample``: how many times the image is doubled before the scan (a sequence: one scan per
-    level, merged; None: auto, docs/research/detectors.md); ``adjust_threshold``: added to the HOG
-    threshold (with ``cnn``, the lowest score kept); ``detect_scale``: the scale the face scan sees,
+    level, merged; None: auto, docs/research/detectors.md); ``detect_scale``: the scale the face scan sees,
     ``'auto'`` or a number in (0, 1] rounded to a power of :data:`PYRAMID_STEP`. Loading the models
-    takes about a second: build one detector and reuse it.
+    takes about a second: build one detector and reuse it. ``last_timing``: the seconds the last
+    call spent finding faces (``detection``) and placing their ``landmarks``.
     """
 
     name = "dlib"  # as make_detector calls it
 
-    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0,
+    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False,
                  detect_scale: str | float = "auto"):
-        upsample, detect_scale = dlib_settings(upsample, detect_scale)
-        if not np.isfinite(adjust_threshold):
-            raise InputError(f"adjust_threshold must be finite, got {adjust_threshold!r}")
-        self.detect_scale: str | float = detect_scale
-        self.upsample = upsample
+        self.upsample, self.detect_scale = dlib_settings(upsample, detect_scale)
         self.cnn = bool(cnn)
-        self.adjust_threshold = float(adjust_threshold)
         self._dlib = _import_dlib()
         self._predictor_path = _model_file(_PREDICTOR_FILE)
         self._cnn_path = _model_file(_CNN_FILE) if self.cnn else None
 
     def __repr__(self) -> str:
-        return (f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, adjust_threshold={self.adjust_threshold}, "
-                f"detect_scale={self.detect_scale!r})")
+        return f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, detect_scale={self.detect_scale!r})"
 
     @cached_property
     def _predictor(self):
@@ -350,9 +344,9 @@ class DlibDetector:
             found = [] if min(rgb.shape[:2]) * 2**level < CNN_MIN_SIDE_PX else self._face_detector(rgb, level)
             rects = [d.rect for d in found]
             scores = np.array([d.confidence for d in found], dtype=float)
-            keep = scores > self.adjust_threshold
+            keep = scores > 0.0
         else:
-            rects, scores, _ = self._face_detector.run(rgb, level, self.adjust_threshold)
+            rects, scores, _ = self._face_detector.run(rgb, level, 0.0)
             scores = np.asarray(scores, dtype=float)
             keep = np.ones(len(rects), dtype=bool)
         boxes = np.array([[r.left(), r.top(), r.right(), r.bottom()] for r in rects], dtype=float).reshape(-1, 4)
@@ -429,20 +423,15 @@ class DlibDetector:
         boxes = np.concatenate([b for b, _ in scans])
         scores = np.concatenate([s for _, s in scans])
         t1 = time.perf_counter()
-        self._set_timing(t1 - t0, 0.0)
+        self.last_timing = {"detection": t1 - t0, "landmarks": 0.0}
         if len(boxes) == 0:
             return []
         if len(scans) > 1:
             keep = _nms(boxes, scores, NMS_IOU)
             boxes, scores = boxes[keep], scores[keep]
-        rect = self._dlib.rectangle
-        dets = []
-        for box, score in zip(boxes, scores, strict=True):  # loop over faces (a few), not points
-            shape = self._predictor(rgb, rect(*(int(v) for v in box)))
-            pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
-            dets.append(Detection(box=tuple(box), landmarks=pts, scheme="ibug68", confidence=float(score)))
-        dets.sort(key=lambda d: -d.area)
-        self._set_timing(t1 - t0, time.perf_counter() - t1)
+        dets = sorted((Detection(tuple(box), self._landmarks(rgb, box), "ibug68", float(score))
+                       for box, score in zip(boxes, scores, strict=True)), key=lambda d: -d.area)
+        self.last_timing = {"detection": t1 - t0, "landmarks": time.perf_counter() - t1}
         return dets
 
     def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
@@ -455,14 +444,11 @@ class DlibDetector:
         if b.shape != (4,) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
             raise InputError(f"box must be finite (x0, y0, x1, y1) with x0 < x1 and y0 < y1, got {box!r}",
                              param="box")
-        rgb = _to_rgb(image)
-        shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in b)))
-        pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
-        det = Detection(box=tuple(b), landmarks=pts, scheme="ibug68", confidence=float("nan"))
-        self._set_timing(0.0, time.perf_counter() - t0)
+        det = Detection(tuple(b), self._landmarks(_to_rgb(image), b), "ibug68", float("nan"))
+        self.last_timing = {"detection": 0.0, "landmarks": time.perf_counter() - t0}
         return det
 
-    def _set_timing(self, detection: float, landmarks: float) -> None:
-        """``last_timing``: seconds of the last :meth:`detect` spent finding faces and placing
-        their landmarks (read by the pipeline for the per-stage timing)."""
-        self.last_timing = {"detection": detection, "landmarks": landmarks}
+    def _landmarks(self, rgb: np.ndarray, box: Sequence[float]) -> np.ndarray:
+        """The shape predictor's 68 points (N, 2) of the face in ``box``."""
+        shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in box)))
+        return np.array([(p.x, p.y) for p in shape.parts()], dtype=float)

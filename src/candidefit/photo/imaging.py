@@ -617,19 +617,18 @@ class VideoOverlayWriter:
         self.__exit__(None, None, None)
         return self.path
 
-    def _release(self) -> InputError | None:
-        """Finish the file; the error of one that could not be written (None: finished)."""
+    def _finish(self, verify: bool) -> InputError | None:
+        """Finish the file; with ``verify``, the error of one that could not be written, has no
+        frames or reads back fewer than written (None: done)."""
         writer, self._writer = self._writer, None
         try:
             if writer is not None:
                 with c_stderr_silenced():
                     writer.release()
         except OSError as exc:
-            return cannot_write(self.shown_as, exc)
-        return None
-
-    def _short(self) -> InputError | None:
-        """The error of a finished file without frames, or that reads back fewer than written."""
+            return cannot_write(self.shown_as, exc) if verify else None
+        if not verify:
+            return None
         if self.frames_written == 0:
             return InputError("no frames were written; no video file made", path=self.shown_as)
         n = count_video_frames(self._tmp)
@@ -639,11 +638,10 @@ class VideoOverlayWriter:
         return None
 
     def __exit__(self, exc_type, exc, tb) -> Literal[False]:
-        released = self._release()
         stack, self._stack = self._stack, None
+        err = self._finish(verify=stack is not None and exc_type is None)
         if stack is None:
             return False
-        err = None if exc_type is not None else released or self._short()
         if err is not None:
             stack.__exit__(InputError, err, None)  # removes the temporary file
             raise err

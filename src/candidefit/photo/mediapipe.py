@@ -28,6 +28,8 @@ SAME_FACE_IOU = 0.2
 
 #: Side in pixels of the blank image every graph is run on once when the detector is built.
 _WARM_UP_SIDE = 64
+#: Most faces meshed per image, and the graphs' least detection and tracking confidence.
+MAX_FACES, MIN_CONFIDENCE = 4, 0.5
 
 
 def import_mediapipe():
@@ -44,45 +46,28 @@ def import_mediapipe():
 
 
 class MediaPipeDetector:
-    """Faces and 478 (``refine_landmarks``; else 468) landmarks by MediaPipe Face Mesh, scores by its
-    full-range face detector.
+    """Faces and their 478 landmarks (with the irises) by MediaPipe Face Mesh, scores by its
+    full-range face detector; at most :data:`MAX_FACES` faces.
 
-    ``tracking``: the mesh follows the face from one :meth:`detect` call to the next (video);
-    ``max_faces``: 1 to 16; ``min_detection_confidence``, ``min_tracking_confidence``: in [0, 1];
-    ``crop_fallback``: mesh a crop around every face the full-range detector finds and the mesh
-    missed. :meth:`close` it (or use it as a context manager) when done.
+    ``tracking``: the mesh follows the face from one :meth:`detect` call to the next (video). Every
+    face the full-range detector finds and the mesh missed is meshed on a crop around it.
+    :meth:`close` it (or use it as a context manager) when done.
     """
 
     name = "mediapipe"  # as make_detector calls it
+    scheme = "mediapipe478"
 
-    def __init__(self, tracking: bool = False, max_faces: int = 4, refine_landmarks: bool = True,
-                 min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 crop_fallback: bool = True):
-        if not 1 <= int(max_faces) <= 16 or int(max_faces) != max_faces:
-            raise InputError(f"max_faces must be an integer from 1 to 16, got {max_faces!r}", param="max_faces")
-        for what, value in (("min_detection_confidence", min_detection_confidence),
-                            ("min_tracking_confidence", min_tracking_confidence)):
-            if not 0.0 <= float(value) <= 1.0:
-                raise InputError(f"{what} must be in [0, 1], got {value!r}", param=what)
+    def __init__(self, tracking: bool = False):
         self.tracking = bool(tracking)
-        self.max_faces = int(max_faces)
-        self.refine_landmarks = bool(refine_landmarks)
-        self.min_detection_confidence = float(min_detection_confidence)
-        self.min_tracking_confidence = float(min_tracking_confidence)
-        self.crop_fallback = bool(crop_fallback)
-        self.scheme = "mediapipe478" if self.refine_landmarks else "mediapipe468"
         face_mesh, face_detection = import_mediapipe()
         self._cv2 = _import_cv2()
         with c_stderr_silenced():  # the graphs' TensorFlow Lite start-up lines
             self._mesh = face_mesh.FaceMesh(
-                static_image_mode=not self.tracking, max_num_faces=self.max_faces,
-                refine_landmarks=self.refine_landmarks, min_detection_confidence=self.min_detection_confidence,
-                min_tracking_confidence=self.min_tracking_confidence)
-            self._crop_mesh = face_mesh.FaceMesh(
-                static_image_mode=True, max_num_faces=1, refine_landmarks=self.refine_landmarks,
-                min_detection_confidence=self.min_detection_confidence)
-            self._faces = face_detection.FaceDetection(
-                model_selection=1, min_detection_confidence=self.min_detection_confidence)
+                static_image_mode=not self.tracking, max_num_faces=MAX_FACES, refine_landmarks=True,
+                min_detection_confidence=MIN_CONFIDENCE, min_tracking_confidence=MIN_CONFIDENCE)
+            self._crop_mesh = face_mesh.FaceMesh(static_image_mode=True, max_num_faces=1, refine_landmarks=True,
+                                                 min_detection_confidence=MIN_CONFIDENCE)
+            self._faces = face_detection.FaceDetection(model_selection=1, min_detection_confidence=MIN_CONFIDENCE)
             # A graph's first run starts TensorFlow Lite, whose threads log a line ("W0000 ...
             # inference_feedback_manager.cc ...") on fd 2 a moment later: run every graph once on
             # a blank image while fd 2 is still silenced, so that the line falls inside.
@@ -92,8 +77,7 @@ class MediaPipeDetector:
         self.last_timing: dict[str, float] = {"detection": 0.0, "landmarks": 0.0}
 
     def __repr__(self) -> str:
-        return (f"MediaPipeDetector(tracking={self.tracking}, max_faces={self.max_faces}, "
-                f"refine_landmarks={self.refine_landmarks})")
+        return f"MediaPipeDetector(tracking={self.tracking})"
 
     def __enter__(self) -> MediaPipeDetector:
         return self
@@ -165,9 +149,9 @@ class MediaPipeDetector:
         for k in range(len(meshes)):  # each mesh takes the score of the face it covers
             if boxes.size and iou[k].max() > SAME_FACE_IOU:
                 scores[k] = det_scores[int(np.argmax(iou[k]))]
-        crop = self.crop_fallback and (not self.tracking or not meshes)
+        crop = not self.tracking or not meshes
         for j in range(len(boxes)):  # faces the mesh missed: a crop each
-            if crop and len(meshes) < self.max_faces and not (iou.size and iou[:, j].max() > SAME_FACE_IOU):
+            if crop and len(meshes) < MAX_FACES and not (iou.size and iou[:, j].max() > SAME_FACE_IOU):
                 pts = self._mesh_crop(rgb, boxes[j])
                 if pts is not None:
                     meshes.append(pts)

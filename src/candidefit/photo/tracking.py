@@ -111,14 +111,12 @@ class TrackOptions:
 
 @dataclass(frozen=True, eq=False)
 class TrackResult:
-    """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and their ``columns``;
-    the shared ``shape`` once settled (else None); ``files`` (``name``, ``table``, ``video``,
-    ``json``, and ``openface``/``gltf`` when asked for); ``warnings``; the OpenFace CSV's rows
-    (``openface_table``, :mod:`candidefit.photo.openface`) and ``openface_columns``; the frames whose warm start
-    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
-    (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
-    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
-    the model's fingerprint, the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
+    """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and ``columns``; the
+    shared ``shape`` once settled; ``files`` (``name``, ``table``, ``video``, ``json``, ``openface``,
+    ``gltf``); the OpenFace CSV's rows (``openface_table``); the frames whose warm start was rejected
+    (``warm_start_rejected``) or that were detected ahead of the schedule (``redetected``), each with
+    the reason; ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds per
+    stage (``timing``); the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
     columns: list
@@ -143,10 +141,8 @@ class TrackResult:
         return len(self.rows)
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
-        """Write the track as glTF 2.0 binary to ``path`` (``.glb``) atomically: the shared shape as the
-        base, the units as morph targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`;
-        ``model`` default :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
-        """
+        """Write the track as glTF 2.0 binary (``.glb``) atomically (:func:`candidefit.io.gltf.track_glb_bytes`);
+        InputError without a face or pygltflib."""
         return write_file(path, track_glb_bytes(given_model(model), self.rows, self.shape))
 
     @property
@@ -154,13 +150,10 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``candidefit_version``, ``settings``, fingerprint, options, frame counts, ``complete``,
-        ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
-        ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
-        :func:`candidefit.photo.rows.frame_warnings`).
-        """
-        n = self.n_frames
-        fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
+        """JSON-able summary (``NAME_track.json``): version, settings, options, frame counts, the
+        shared ``shape`` by unit name, ``timing``, ``outputs``, warnings (``frame_warnings``: the
+        frames by sanity-check code)."""
+        fps = {k: (self.n_frames / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
         return to_jsonable(versioned({**self.settings, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
@@ -202,20 +195,17 @@ def track_video(
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
     and ``NAME_track.json`` as one set (warm starts and re-detection: docs/tracking.md).
 
-    ``model``, ``options``, ``fit_kwargs`` as for
-    :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
-    (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
-    ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
-    only names the run; ``fit_kwargs`` may also hold ``experiment``, research settings of every
-    fit (:class:`~candidefit.fit.options.Experiment`, not a user option).
-    Interrupted (KeyboardInterrupt, or SIGTERM inside
-    :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
-    ``NAME_track.partial.json`` (no video) and the interruption raised (KeyboardInterrupt; SIGTERM:
-    :class:`~candidefit.util.signals.Interrupted`) with their TrackResult (``complete`` False) as
-    ``partial``. InputError for a
-    photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
-    folder that cannot be written, or an overlay video that reads back short (nothing of the set
-    is then written).
+    ``model``, ``options``, ``fit_kwargs`` as for :func:`fit_image` (``fit_kwargs`` may also hold
+    ``experiment``, :class:`~candidefit.fit.options.Experiment`); ``progress(done, total)`` with 0
+    before the first frame, then after each (``total`` None if unknown); ``on_frame(index, face)``
+    after each (``face`` None without one); ``frames``: frames already opened
+    (:func:`candidefit.photo.live.open_source`), ``video`` then only names the run. Interrupted
+    (KeyboardInterrupt, or SIGTERM inside :func:`candidefit.util.signals.signals_raise`), the frames
+    done are committed as the set ``NAME_track.partial.json`` (no video) and the interruption raised
+    (SIGTERM: :class:`~candidefit.util.signals.Interrupted`) with their TrackResult as ``partial``.
+    InputError for a photo, a missing, corrupt or empty video, one without a face in any frame, bad
+    options, an output folder that cannot be written, or an overlay video that reads back short
+    (nothing of the set is then written).
     """
     from candidefit.photo.detect import BoxLandmarker
     from candidefit.photo.imaging import is_image_name, iter_video_frames
@@ -233,9 +223,7 @@ def track_video(
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     checked_detector(detector)  # before the output folder is made
     identity = _check_identity(track.identity, model)
-    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
+    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)  # else: only scans
     video = Path(video)
     if frames is None and is_image_name(video) and video.is_file():  # as fit_image refuses a video
         raise InputError("a photo, not a video: fit_image (candidefit fit) fits photos", path=video)
