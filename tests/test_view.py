@@ -25,7 +25,7 @@ from candidefit.errors import InputError
 from candidefit.geometry.rotations import rotation_from_euler
 from candidefit.io.tables import short_column_names
 from candidefit.model.frame import R_HEAD
-from candidefit.view import load_scene, page_data, render_page, serve_page
+from candidefit.view import PageServer, load_scene, page_data, render_page
 from candidefit.view.page import sparse_columns
 from view_inputs import (
     EINSTEIN_SIZE,
@@ -295,7 +295,7 @@ def test_a_face_out_of_range_is_named(tmp_path, shared_dir, model, model_path, c
 
 def test_serve_page_answers_on_localhost(model):
     html = "<!DOCTYPE html><title>x</title>é"
-    url, stop, thread = _serving(html)
+    url, server, thread = _serving(html)
     try:
         assert re.fullmatch(r"http://127\.0\.0\.1:\d+/", url)
         with urllib.request.urlopen(url, timeout=5) as resp:
@@ -303,8 +303,9 @@ def test_serve_page_answers_on_localhost(model):
         with pytest.raises(urllib.error.HTTPError, match="404"):
             urllib.request.urlopen(url + "other", timeout=5)
     finally:
-        stop.set()
+        server.shutdown()
         thread.join(5)
+        server.__exit__()
     assert not thread.is_alive()
 
 
@@ -337,15 +338,11 @@ def test_cli_serve_prints_the_url_and_stops_on_ctrl_c(tmp_path, shared_dir, mode
 
 
 def _serving(html: str = "<!DOCTYPE html><title>x</title>"):
-    """A page served in a thread: (url, stop event, thread)."""
-    stop, urls = threading.Event(), []
-    thread = threading.Thread(target=serve_page, args=(html,), kwargs={"ready": urls.append, "stop": stop})
+    """A page served in a thread: (url, server, thread); ``server.shutdown()`` ends it."""
+    server = PageServer(html)
+    thread = threading.Thread(target=server.serve_until)
     thread.start()
-    for _ in range(100):
-        if urls:
-            break
-        threading.Event().wait(0.05)
-    return urls[0], stop, thread
+    return server.url, server, thread
 
 
 def _status(url: str, host: str | None) -> int:
@@ -366,7 +363,7 @@ def _status(url: str, host: str | None) -> int:
 
 
 def test_serve_answers_only_requests_addressed_to_localhost():
-    url, stop, thread = _serving()
+    url, server, thread = _serving()
     port = int(url.rsplit(":", 1)[1].strip("/"))
     try:
         for host in (f"127.0.0.1:{port}", f"localhost:{port}", f"LOCALHOST:{port}", f"[::1]:{port}"):
@@ -376,8 +373,9 @@ def test_serve_answers_only_requests_addressed_to_localhost():
                      f"localhost.attacker.example:{port}", None):
             assert _status(url, host) == 421, host
     finally:
-        stop.set()
+        server.shutdown()
         thread.join(5)
+        server.__exit__()
 
 
 def test_serve_on_a_port_in_use_is_one_line_and_writes_no_page(tmp_path, shared_dir, model, model_path, capsys):

@@ -88,9 +88,7 @@ _JPEG_MARKER = re.compile(rb"\xff[^\x00\xd0-\xd7]")  # a marker inside entropy-c
 
 
 def _jpeg_is_complete(data: bytes) -> bool:
-    """True if the JPEG byte stream ``data`` reaches its end-of-image marker (OpenCV decodes a
-    truncated JPEG without error): the segments are walked by their lengths.
-    """
+    """True if the JPEG ``data`` reaches its end-of-image marker (OpenCV 4 decodes a truncated one)."""
     i, n = 2, len(data)
     while i + 1 < n:
         if data[i] != 0xFF:
@@ -122,9 +120,7 @@ _MIN_MAX_BYTES = 64 * 2**20
 
 @contextmanager
 def c_stderr_silenced() -> Iterator[None]:
-    """Send what C libraries print on file descriptor 2 to ``/dev/null`` while inside (a bad input
-    shows only our one error line).
-    """
+    """Send what C libraries print on file descriptor 2 to ``/dev/null`` while inside."""
     import sys
 
     try:
@@ -146,9 +142,8 @@ def c_stderr_silenced() -> Iterator[None]:
 
 
 def image_header_size(data: bytes) -> tuple[int, int] | int | None:
-    """``(width, height)`` of an encoded image from its header (Pillow), before decoding; the pixel
-    count alone beyond Pillow's bomb check; None when Pillow is missing or does not know the format.
-    """
+    """``(width, height)`` of an encoded image from its header (Pillow); the pixel count alone beyond
+    Pillow's bomb check; None when Pillow is missing or does not know the format."""
     try:
         from PIL import Image
     except ImportError:
@@ -176,12 +171,11 @@ def _check_pixels(size: tuple[int, int] | int, max_pixels: int | None, path) -> 
 
 
 def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
-    """Read a photo (any format OpenCV decodes) as an ``HxWx3`` uint8 BGR array; the bytes are read
-    by Python (any file name works; FIFOs and devices refused) and the C libraries silenced.
+    """Read a photo (any format OpenCV decodes) as an ``HxWx3`` uint8 BGR array.
 
     ``max_pixels``: refuse images of more pixels, from the header where Pillow reads it (0 or None:
     no limit); it also bounds the file size to 8 bytes per pixel (at least 64 MB). InputError for a
-    missing, non-regular, too large, undecodable or truncated file.
+    missing, non-regular (FIFO, device), too large, undecodable or truncated file.
     """
     cv2 = _cv2()
     max_bytes = max(_MIN_MAX_BYTES, _BYTES_PER_PIXEL * max_pixels) if max_pixels else None
@@ -210,8 +204,7 @@ TRANSPARENT_SHARE = 0.01
 
 
 def _warn_if_transparent(cv2, data: bytes, path) -> None:
-    """Warn when the alpha channel of the image file ``data`` hides (almost) all of it: a viewer
-    shows nothing, but its colour channels are fitted."""
+    """Warn when the alpha channel of the image file ``data`` hides (almost) all of it."""
     png = data[:8] == b"\x89PNG\r\n\x1a\n"
     if png and not (len(data) > 25 and data[25] in (4, 6)) and b"tRNS" not in data:  # colour type without alpha
         return
@@ -248,9 +241,7 @@ def as_bgr(image: np.ndarray, what: str = "image") -> np.ndarray:
 
 
 def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None) -> bytes:
-    """``image`` encoded in the format of ``suffix`` (``'.png'``, ``'.jpg'``, ...); InputError for an
-    unknown suffix (naming ``path``) or a failed encoding.
-    """
+    """``image`` encoded in the format of ``suffix`` (``'.png'``, ...); InputError naming ``path`` if not."""
     cv2 = _cv2()
     image = _check_image(image)
     ok = False
@@ -263,9 +254,8 @@ def encode_image(image: np.ndarray, suffix: str, path: str | Path | None = None)
 
 
 def write_image(path: str | Path, image: np.ndarray) -> Path:
-    """Write ``image`` (uint8 BGR, BGRA or grey) to ``path`` atomically, the suffix picking the format
-    (missing folders are created); returns ``path``; InputError when it cannot.
-    """
+    """Write ``image`` (uint8 BGR, BGRA or grey) to ``path`` atomically, the suffix picking the format;
+    returns ``path``; InputError when it cannot."""
     return write_file(path, encode_image(image, Path(path).suffix, path))
 
 
@@ -273,8 +263,7 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
 
 
 def mesh_edges(triangles: np.ndarray) -> np.ndarray:
-    """The unique undirected edges (E, 2) of triangles (F, 3), each once as ``(i, j)`` with ``i < j``,
-    sorted.
+    """The unique undirected edges (E, 2) of triangles (F, 3), each once as ``(i, j)``, ``i < j``, sorted.
 
     >>> mesh_edges(np.array([[0, 1, 2], [2, 1, 3]])).tolist()
     [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
@@ -325,10 +314,8 @@ def draw_overlay(
     thickness: int | None = None,
 ) -> np.ndarray:
     """A copy of ``image`` with the wireframe (``mesh_points`` (N, 2) joined by ``edges``), the
-    ``landmarks`` as dots (NaN rows skipped) and their fitted positions ``projected_landmarks`` as
-    crosses, each joined to its landmark (colours: :data:`MESH_COLOR`, ...); ``thickness`` default
-    :func:`line_thickness`.
-    """
+    ``landmarks`` as dots (NaN rows skipped) and their ``projected_landmarks`` as crosses joined to
+    them; ``thickness`` default :func:`line_thickness`."""
     cv2 = _cv2()
     out = as_bgr(image).copy()
     t = line_thickness(out.shape) if thickness is None else int(thickness)
@@ -400,9 +387,8 @@ def capture_rates(cv2, cap, default_fps: float) -> tuple[float, int | None]:
 
 def iter_video_frames(path: str | Path, start: int = 0) -> VideoFrames:
     """The frames of a video file (any format OpenCV's FFmpeg reads) from frame ``start`` on, as
-    :class:`VideoFrames`; the first frame is decoded here, so a missing, non-regular, corrupt or
-    empty video raises InputError at once. Decoding that stops before the declared frame count
-    warns (a truncated file).
+    :class:`VideoFrames`; InputError at once for a missing, non-regular, corrupt or empty video (the
+    first frame is decoded here); a warning when decoding stops before the declared frame count.
     """
     cv2 = _cv2()
     path = Path(path)
@@ -457,8 +443,7 @@ def _frames(cv2, cap, path: Path, first: np.ndarray, stack: ExitStack,
 
 
 def count_video_frames(path: str | Path) -> int:
-    """Frames that can be read back from a video file (every frame is grabbed, not trusted
-    from the container's count); 0 for a file OpenCV cannot open."""
+    """Frames that can be read back from a video file (every frame grabbed); 0 if OpenCV cannot open it."""
     cv2 = _cv2()
     n = 0
     with opencv_path(path) as name, c_stderr_silenced():
@@ -482,28 +467,19 @@ class _H264Writer:
         import av  # noqa: PLC0415
 
         self._av = av
-        self._file = None
-        try:
-            os.fsdecode(name).encode("utf-8")
-            target: Any = os.fspath(name)
-        except UnicodeEncodeError:  # PyAV encodes a path as UTF-8: a non-UTF-8 name goes through a file
-            target = self._file = open(name, "w+b")  # noqa: SIM115 - closed by release()
-        try:
-            self._container = av.open(target, mode="w", format=_MUXERS.get(Path(name).suffix.lower()),
-                                      options={"movflags": "+faststart"})
-        except BaseException:
-            self._close_file()
-            raise
-        try:
-            stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
-            stream.width, stream.height = size[0] + size[0] % 2, size[1] + size[1] % 2  # yuv420p: even sides
-            stream.pix_fmt = "yuv420p"
-            stream.options = {"crf": "23", "preset": "veryfast", "threads": "1"}  # 1 thread: deterministic
-        except BaseException:
-            self._container.close()
-            self._close_file()
-            raise
-        self._stream = stream
+        with ExitStack() as opened:  # what was opened is closed if a later step fails
+            try:
+                os.fsdecode(name).encode("utf-8")
+                target: Any = os.fspath(name)
+            except UnicodeEncodeError:  # PyAV encodes a path as UTF-8: a non-UTF-8 name goes through a file
+                target = opened.enter_context(open(name, "w+b"))
+            self._container = opened.enter_context(av.open(target, mode="w", format=_MUXERS.get(
+                Path(name).suffix.lower()), options={"movflags": "+faststart"}))
+            self._stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
+            self._stream.width, self._stream.height = size[0] + size[0] % 2, size[1] + size[1] % 2  # yuv420p: even
+            self._stream.pix_fmt = "yuv420p"
+            self._stream.options = {"crf": "23", "preset": "veryfast", "threads": "1"}  # 1 thread: deterministic
+            self._opened = opened.pop_all()
         self._pad = (size[1] % 2, size[0] % 2)
 
     def write(self, frame: np.ndarray) -> None:
@@ -513,18 +489,9 @@ class _H264Writer:
             self._container.mux(packet)
 
     def release(self) -> None:
-        try:
+        with self._opened:  # closes the container, then a file object
             for packet in self._stream.encode(None):  # flush the encoder
                 self._container.mux(packet)
-        finally:
-            try:
-                self._container.close()
-            finally:
-                self._close_file()
-
-    def _close_file(self) -> None:
-        if self._file is not None:
-            self._file.close()
 
 
 #: FFmpeg's muxer of each container suffix for :class:`_H264Writer` (it writes to a file object).
@@ -554,12 +521,11 @@ def _open_writer(name: str | Path, fourcc: str, fps: float, size: tuple[int, int
 
 class VideoOverlayWriter:
     """Write frames to a video (the suffix picks the container) as a context manager, verified and by
-    default atomically.
+    default atomically: a failed write, or a file that reads back fewer frames than written, raises
+    InputError and replaces nothing.
 
-    ``fourcc``: default :data:`DEFAULT_FOURCC` (``avc1``, H.264 through PyAV, for .mp4); ``atomic``
-    False writes ``path`` itself (for a FileSet that owns the temporary name); ``shown_as``: the
-    file the errors name. Every frame must have the first frame's size. A failed write, or a file
-    that reads back fewer frames than written, raises InputError and replaces nothing.
+    ``fourcc``: default :data:`DEFAULT_FOURCC`; ``atomic`` False writes ``path`` itself (for a FileSet
+    that owns the temporary name); ``shown_as``: the file the errors name.
     """
 
     def __init__(self, path: str | Path, fps: float, fourcc: str | None = None, atomic: bool = True,

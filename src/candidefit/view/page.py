@@ -19,7 +19,7 @@ from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.view.scene import Scene, ViewFrame
 
-__all__ = ["page_data", "render_page", "write_page", "check_page_target", "sparse_columns", "MESH_COLOR", "DIGITS"]
+__all__ = ["page_data", "render_page", "check_page_target", "sparse_columns", "MESH_COLOR", "DIGITS"]
 
 #: The mesh's line colour on the page (RGB); the browser test looks for it.
 MESH_COLOR = (0, 229, 255)
@@ -133,11 +133,3 @@ def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) ->
             raise InputError("not a page candidefit wrote, and the page would replace it: remove it or write the "
                              "page elsewhere", path)
 
-
-def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
-    """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot,
-    or when a file there is no page: :func:`check_page_target`)."""
-    from candidefit.util.atomic import write_file
-
-    check_page_target(path, {})
-    return write_file(path, render_page(scene, model))

@@ -15,7 +15,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.fit.result import check_same_model
-from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotation_from_euler
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
 from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name
@@ -138,11 +138,11 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         result = FitResult.from_dict(d, model)
     except InputError as exc:
         raise InputError(f"not a candidefit result: {exc.message}", path) from None
-    pose = None if result.pose is None else result.pose.camera
+    pose = result.pose
     frame = ViewFrame(shape=np.nan_to_num(result.parameters.s), animation=np.nan_to_num(result.parameters.a),
                       projection=np.asarray(result.camera.matrix, dtype=float) if result.finite else None,
-                      rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
-                      pose_deg=None if pose is None else _euler(pose.R),
+                      rotation=R_FRONTAL if pose is None else np.asarray(pose.camera.R, dtype=float),
+                      pose_deg=None if pose is None else (pose.yaw, pose.pitch, pose.roll),
                       e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
                       time_s=None, label=f"face {face % len(faces)}",
                       undetermined=result.parameters.undetermined)
@@ -164,12 +164,6 @@ def _not_finite_note(result: Any) -> str:
     units_shown = (f"{bad} of its {units.size} unit values are NaN or infinite, shown as 0 (the mean face), and "
                    if bad else "")
     return f"the result is not finite (a failed fit): {units_shown}no mesh over the photo"
-
-
-def _euler(R: np.ndarray) -> tuple[float, float, float]:
-    """The head angles (:mod:`candidefit.model.frame`) of the model-to-camera rotation ``R``."""
-    yaw, pitch, roll = euler_from_rotation(R @ R_HEAD)
-    return float(yaw), float(pitch), float(roll)
 
 
 def _beside(path: Path, name: str) -> Path | None:

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import errno
 import http.server
-import threading
-from collections.abc import Callable
 
 from candidefit.errors import InputError
 
-__all__ = ["PageServer", "serve_page", "LOCAL_HOSTS"]
+__all__ = ["PageServer", "LOCAL_HOSTS"]
 
 #: The host names a request may address the server by (with the served port).
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "[::1]")
@@ -46,8 +44,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
 
 
 class PageServer:
-    """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one);
-    InputError (``param='port'``) when the port cannot be used."""
+    """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one), as a
+    context manager that releases the port; InputError (``param='port'``) when the port cannot be used."""
 
     def __init__(self, html: str, port: int = 0):
         handler = type("PageHandler", (_Handler,), {"page": html.encode("utf-8")})
@@ -59,31 +57,16 @@ class PageServer:
         self._server.daemon_threads = True
         self.url = f"http://127.0.0.1:{self._server.server_address[1]}/"
 
-    def serve_until(self, stop: threading.Event | None = None) -> None:
-        """Answer requests until Ctrl-C (KeyboardInterrupt propagates) or until ``stop`` is set."""
-        if stop is None:
-            self._server.serve_forever(poll_interval=0.2)
-            return
-        thread = threading.Thread(target=self._server.serve_forever, kwargs={"poll_interval": 0.2}, daemon=True)
-        thread.start()
-        try:
-            stop.wait()
-        finally:
-            self._server.shutdown()
-            thread.join()
+    def serve_until(self) -> None:
+        """Answer requests until Ctrl-C (KeyboardInterrupt propagates) or :meth:`shutdown`."""
+        self._server.serve_forever(poll_interval=0.2)
+
+    def shutdown(self) -> None:
+        """End :meth:`serve_until` (called from another thread)."""
+        self._server.shutdown()
 
     def __enter__(self) -> PageServer:
         return self
 
     def __exit__(self, *exc) -> None:
         self._server.server_close()  # releases the port
-
-
-def serve_page(html: str, port: int = 0, ready: Callable[[str], None] | None = None,
-               stop: threading.Event | None = None) -> None:
-    """Serve ``html`` on 127.0.0.1 until Ctrl-C (re-raised once the port is released) or ``stop`` is
-    set; ``ready(url)`` once it listens."""
-    with PageServer(html, port) as server:
-        if ready is not None:
-            ready(server.url)
-        server.serve_until(stop)
