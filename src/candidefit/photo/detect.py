@@ -153,12 +153,11 @@ def largest_detection(detections: Sequence[Detection]) -> Detection | None:
 
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
                  all_faces: bool = False, near: Sequence[float] | None = None) -> list[Detection]:
-    """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score, no score,
-    counts as ``min_score``); the pick is the largest
-    box among those scoring at least ``best −`` :data:`SCORE_MARGIN` (size decides between faces of similar
-    evidence); ``all_faces``: every kept detection, the pick first, then largest first. ``near``: the
-    box of a tracked face; the pick is then the kept detection overlapping it most if their IoU is
-    above :data:`NMS_IOU` (the same face).
+    """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score counts as
+    ``min_score``); the pick is the largest box among those scoring at least ``best −``
+    :data:`SCORE_MARGIN`; ``all_faces``: every kept detection, the pick first, then largest first.
+    ``near``: the box of a tracked face; the pick is then the kept detection overlapping it most if
+    their IoU is above :data:`NMS_IOU` (the same face).
     """
     if not math.isfinite(min_score):
         raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
@@ -205,9 +204,8 @@ def _nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndar
 
 
 def _model_file(name: str) -> Path:
-    """Path of a model file of ``face-recognition-models`` (located from the package's folder: its
-    own helpers import ``pkg_resources``, which setuptools >= 81 no longer ships).
-    """
+    """Path of a model file of ``face-recognition-models`` (found without its helpers: they import
+    ``pkg_resources``, which setuptools >= 81 no longer ships)."""
     try:
         spec = importlib.util.find_spec("face_recognition_models")
     except (ImportError, ValueError):
@@ -279,8 +277,7 @@ def pyramid_levels(image_side: int, face_size: float | None = None) -> int:
 def dlib_settings(upsample: int | Sequence[int] | None = None,
                   detect_scale: str | float = "auto") -> tuple[tuple[int, ...] | None, str | float]:
     """The checked ``upsample`` levels (None: auto) and ``detect_scale`` of :class:`DlibDetector`,
-    without dlib; InputError naming the ``param`` otherwise.
-    """
+    without dlib; InputError naming the ``param`` otherwise."""
     levels: tuple[Any, ...] | None = None
     if upsample is not None:
         # whatever a caller passed is checked below, so the items are Any until then; not a
@@ -370,10 +367,8 @@ class DlibDetector:
         return pyramid_levels(max(shape[:2]), face_size)
 
     def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Scans at upsampling ``levels`` of ``rgb`` that skip the ``skipped`` largest levels of each
-        scan's pyramid, the boxes mapped back to ``rgb``'s pixels as dlib maps its own
-        (docs/research/detectors.md).
-        """
+        """Scans at upsampling ``levels`` that skip the ``skipped`` largest levels of each pyramid, the
+        boxes mapped back to ``rgb``'s pixels as dlib maps its own (docs/research/detectors.md)."""
         if skipped == 0:
             return [self._scan(rgb, lv) for lv in levels]
         dlib = self._dlib
@@ -397,15 +392,12 @@ class DlibDetector:
         return scans
 
     def detect(self, image: np.ndarray) -> list[Detection]:
-        """Detect faces and their 68 landmarks in an ``HxWx3`` BGR image (grey and BGRA accepted),
-        largest box first.
-        """
+        """Detect faces and their 68 landmarks in an ``HxWx3`` BGR image (grey, BGRA too), largest first."""
         return self._detect(image, None)
 
     def detect_sized(self, image: np.ndarray, face_size: float) -> list[Detection]:
         """:meth:`detect` for a face about ``face_size`` px wide: the scan goes as far down the pyramid as
-        keeps it :data:`SIZED_FACE_PX` px wide (none found: the full-scale scan).
-        """
+        keeps it :data:`SIZED_FACE_PX` px wide (none found: the full-scale scan)."""
         if not (isinstance(face_size, (int, float, np.number)) and math.isfinite(face_size) and face_size > 0):
             raise InputError(f"face_size must be a positive number of pixels, got {face_size!r}", param="face_size")
         return self._detect(image, float(face_size))
@@ -436,9 +428,7 @@ class DlibDetector:
 
     def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
         """The 68 landmarks of the face in ``box`` ``(x0, y0, x1, y1)`` by the shape predictor alone (no
-        scan; ``confidence`` NaN): it puts a face into any box, so whether there is one is the caller's
-        to check.
-        """
+        scan; ``confidence`` NaN): whether there is a face is the caller's to check."""
         t0 = time.perf_counter()
         b = np.asarray(box, dtype=float).reshape(-1)
         if b.shape != (4,) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:

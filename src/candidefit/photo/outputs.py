@@ -62,13 +62,9 @@ def output_name(stem: str) -> tuple[str, str | None]:
     """
     name, note = stem, None
     if _fs_len(name) > MAX_NAME_BYTES:
-        digest = hashlib.sha256(os.fsencode(stem)).hexdigest()[:8]
-        cut = ""
-        for ch in stem:  # keep whole characters
-            if _fs_len(cut + ch) > MAX_NAME_BYTES - 9:
-                break
-            cut += ch
-        name = f"{cut}-{digest}"
+        while _fs_len(name) > MAX_NAME_BYTES - 9:  # whole characters cut
+            name = name[:-1]
+        name = f"{name}-{hashlib.sha256(os.fsencode(stem)).hexdigest()[:8]}"
         note = f"output name shortened to {name} (the file name is {_fs_len(stem)} bytes long)"
     if name.startswith(TMP_PREFIX):
         name = "_" + name
@@ -180,8 +176,8 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
         if openface:
             text = openface_text(fit, given_model(model))
             outputs["openface"] = write_set_file(files, f"{stem}.openface.csv", text.encode("utf-8"))
-        gltf_model = (given_model(model)) if gltf else None
-        if gltf_model is not None:
+        gltf_model = given_model(model) if gltf else None
+        if gltf:
             outputs["gltf"] = []
         for k, face in enumerate(fit.faces):
             r, base = face.result, f"{stem}_face{k}"

@@ -35,9 +35,8 @@ __all__ = ["FaceFit", "FaceSearch", "FrameStart", "ImageFit", "fit_image"]
 class FaceFit:
     """One fitted face of an image: the result, all landmarks of ``scheme`` (pixels), the face
     box ``(x0, y0, x1, y1)``, the detector's score (None for given landmarks), the seconds per
-    stage (``detection``, ``landmarks``, ``fit``; None where not run separately) and the
-    ``source``: ``'detector'``, ``'landmarks'`` (given) or ``'tracker'`` (placed in the previous
-    video frame's box)."""
+    stage (None where not run separately) and the ``source``: ``'detector'``, ``'landmarks'``
+    (given) or ``'tracker'`` (placed in the previous video frame's box)."""
 
     result: FitResult
     landmarks: np.ndarray = field(repr=False)
@@ -66,8 +65,8 @@ class FaceFit:
 class ImageFit:
     """The faces fitted in one image: the image file (None for an array), the BGR image (None
     when only a size was given), ``(width, height)``, the faces (the pick first, then largest
-    first), how many the detector found (None: landmarks given), the seconds (``read``,
-    ``detection``, ``fit``, ``total``) and the warnings of reading the image (a transparent one)."""
+    first), how many the detector found (None: landmarks given), the seconds per stage and the
+    warnings of reading the image."""
 
     source: str | None
     image: np.ndarray | None = field(repr=False)
@@ -101,8 +100,7 @@ def _float_box(box) -> tuple[float, float, float, float]:
 
 def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | None
                     ) -> tuple[np.ndarray | None, str | None, tuple[int, int], tuple[str, ...]]:
-    """:func:`fit_image`'s picture (None without one), its stored path (None for an array), its
-    ``(width, height)`` and the warnings of reading it (also issued)."""
+    """:func:`fit_image`'s picture (or None), its stored path, its size and the warnings of reading it."""
     from candidefit.photo.imaging import as_bgr, read_image
     from candidefit.util.paths import stored_path
 
@@ -126,8 +124,7 @@ def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | N
 
 def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
                      model: CandideModel) -> tuple[np.ndarray, LandmarkScheme, float]:
-    """The given landmarks of one face (read from a file, or an array), their scheme, and the
-    seconds taken."""
+    """The given landmarks of one face (a file or an array), their scheme, and the seconds taken."""
     t = time.perf_counter()
     if isinstance(landmarks, (str, Path)):
         from candidefit.io.landmarks import read_landmarks
@@ -156,9 +153,8 @@ def checked_detector(detector):
 
 def _detected_faces(img, detector, model: CandideModel, timing: dict, search: FaceSearch,
                     start: FrameStart) -> tuple[list, int]:
-    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps (for
-    ``start``'s face size and near its box), as :func:`fit_image` lists them, and how many it found;
-    sets the stage seconds in ``timing``."""
+    """The faces the detector finds and :func:`candidefit.photo.detect.select_faces` keeps, as
+    :func:`fit_image` lists them, and how many it found; sets the stage seconds in ``timing``."""
     if detector is None:
         raise InputError("no detector and no landmarks: pass detector= (candidefit.photo.detectors.make_detector()) "
                          "or landmarks=", param="detector")
@@ -181,11 +177,10 @@ def _detected_faces(img, detector, model: CandideModel, timing: dict, search: Fa
 
 @dataclass(frozen=True)
 class FaceSearch:
-    """Which faces :func:`fit_image` fits: every face scoring at least ``min_score``
-    (``all_faces``) or the pick of :func:`candidefit.photo.detect.select_faces`; detections
-    below ``min_score`` (default :data:`~candidefit.photo.detect.MIN_SCORE_DEFAULT`) are dropped;
-    an image file of more than ``max_pixels`` pixels is refused before it is decoded (0 or None:
-    no limit).
+    """Which faces :func:`fit_image` fits: every face scoring at least ``min_score`` (default
+    :data:`~candidefit.photo.detect.MIN_SCORE_DEFAULT`) with ``all_faces``, else the pick of
+    :func:`candidefit.photo.detect.select_faces`; an image file of more than ``max_pixels`` pixels
+    is refused before it is decoded (0 or None: no limit).
 
     >>> FaceSearch(all_faces=True).min_score is None
     True
@@ -198,12 +193,11 @@ class FaceSearch:
 
 @dataclass(frozen=True)
 class FrameStart:
-    """What a fit of one of many images (a video's frames) takes from the others: the warm
-    start of the first face (:func:`~candidefit.photo.warmstart.warm_start_point`), the shape
-    held fixed, the expected face width in pixels (a
+    """What a fit of one of many images (a video's frames) takes from the others: the warm start
+    of the first face, the shape held fixed, the expected face width in pixels (a
     :class:`~candidefit.photo.detect.SizedDetector` scans for it faster), the model's
-    :class:`Fitters` (their setup precomputed once) and the box of the face tracked so far (the
-    detection overlapping it is fitted, ``near`` of :func:`~candidefit.photo.detect.select_faces`)."""
+    :class:`Fitters` (set up once) and the box of the face tracked so far (``near`` of
+    :func:`~candidefit.photo.detect.select_faces`)."""
 
     initial: FitResult | WarmStart | None = None
     fixed_shape: np.ndarray | None = None

@@ -85,9 +85,8 @@ def _ran_its_iterations(fit: ImageFit) -> ImageFit:
 
 @dataclass(frozen=True)
 class WarmStart:
-    """The starting point of a warm-started fit (read by :func:`candidefit.fit.fitting.fit_landmarks`
-    as its ``initial``): shape and action parameters, no camera (so the camera is estimated
-    afresh by the DLT from the model at these parameters)."""
+    """The ``initial`` of a warm-started fit: shape and action parameters, no camera (estimated
+    afresh by the DLT)."""
 
     parameters: FitParameters
     camera: None = None
@@ -123,9 +122,7 @@ def _unusual(value: float, history: deque) -> bool:
 
 
 def camera_scale(result: FitResult) -> float | None:
-    """Pixels per model unit at the face, ``f / t_z`` of the pose camera (None without one, or
-    behind the camera).
-    """
+    """Pixels per model unit at the face, ``f / t_z`` of the pose camera (None without one, or behind it)."""
     cam = None if result.pose is None else result.pose.camera
     if cam is None or not (math.isfinite(cam.t[2]) and cam.t[2] > 0):
         return None
@@ -136,9 +133,7 @@ class WarmStartGuard:
     """Accepts a warm-started fit only if it is finite and in front of the camera, its error
     ``rmse / ρ`` not unusual (:data:`ERROR_FACTOR`), its camera scale within :data:`SCALE_FACTOR`
     of the accepted frames', and its mesh inside the face box widened by its size on every side
-    (docs/tracking.md); :meth:`reset` after a frame without a face. ``anchor`` is the last cold fit:
-    the warm start starts from its actions, not from the previous frame's (chained warm starts drift
-    on a still face: docs/research/uncertainty.md).
+    (docs/tracking.md). ``anchor``: the last cold fit, whose actions the warm start starts from.
     """
 
     def __init__(self) -> None:
@@ -162,8 +157,7 @@ class WarmStartGuard:
 
     def rejection(self, face: FaceFit) -> str | None:
         """Why the warm-started ``face`` is not accepted (``'not finite'``, ``'fit error'``, ``'camera
-        scale'``, ``'mesh outside the face box'``), or None.
-        """
+        scale'``, ``'mesh outside the face box'``), or None."""
         r = face.result
         verts = r.camera.project(r.mesh.v_hat)
         scale = camera_scale(r)
@@ -229,10 +223,8 @@ class RedetectionPolicy:
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
                                                                     str | None]:
-        """The box to place frame ``index``'s landmarks in (None: detect it), and why the face is taken
-        to be lost (``'box leaving the frame'``, ``'box content changed'``; None when tracked or the
-        detection is due).
-        """
+        """The box to place frame ``index``'s landmarks in (None: detect it), and why the face is lost
+        (``'box leaving the frame'``, ``'box content changed'``; None when tracked or detection is due)."""
         if self.box is None or self._last_detection is None or index - self._last_detection >= self.every:
             return None, None
         h, w = image.shape[:2]
@@ -246,8 +238,7 @@ class RedetectionPolicy:
 
     def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
         """Why a tracked frame's fit is not trusted (``'no face'``, ``'warm start rejected'``, ``'fit
-        error'``, ``'not finite'``), or None; ``rejected`` is the guard's reason.
-        """
+        error'``, ``'not finite'``), or None; ``rejected`` is the guard's reason."""
         if face is None:
             return "no face"
         if rejected is not None:
@@ -260,9 +251,7 @@ class RedetectionPolicy:
         return None
 
     def record(self, index: int, image: np.ndarray, face: FaceFit | None, detected: bool) -> None:
-        """Remember frame ``index``'s face (None: none): its box, the box's content, its error;
-        ``detected`` frames set the box-to-landmarks relation.
-        """
+        """Remember frame ``index``'s face (None: none); ``detected`` frames set the box-to-landmarks relation."""
         if face is None:
             self.reset()
             return
@@ -283,15 +272,12 @@ class RedetectionPolicy:
 
     @property
     def face_size(self) -> float | None:
-        """Width (px) of the face's box in the last frame with a face (the size its re-detection
-        scans for, :meth:`candidefit.photo.detect.DlibDetector.detect_sized`); None after a frame
-        without a face."""
+        """Width (px) of the face's box in the last frame with a face (what its re-detection scans
+        for); None after a frame without a face."""
         return None if self.box is None else float(self.box[2] - self.box[0])
 
     def face_box(self, landmarks: np.ndarray) -> tuple[float, float, float, float]:
-        """The box ``(x0, y0, x1, y1)`` of a tracked face: its landmarks' box mapped as the last
-        detection's box sat around its landmarks.
-        """
+        """The box of a tracked face: its landmarks' box mapped as the last detection's box sat around its landmarks."""
         lb = landmarks_box(landmarks)
         if self._relation is None:
             return _float_box(lb)
@@ -330,13 +316,11 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
                       guard: WarmStartGuard, start: FrameStart | None = None, *, min_score: float | None = None,
                       box: Sequence[float] | None = None) -> tuple[ImageFit, bool, str | None]:
     """Detect and fit one video frame: ``(fit, warm, rejected)``, warm-started from ``previous`` (None:
-    cold; the guard's ``anchor``, the last cold fit, when it has one) unless ``guard`` rejects it
-    (then fitted cold, ``rejected`` its reason; a cold fit becomes the anchor).
+    cold; the guard's ``anchor`` when it has one) unless ``guard`` rejects it (then fitted cold,
+    ``rejected`` its reason; a cold fit becomes the anchor).
 
-    ``start``: the fixed shape, the expected face size and the Fitters (its ``initial`` is
-    :func:`warm_start_point` of ``previous``); ``box``: track instead of detecting,
-    the landmarks placed in this box by ``detector.landmarks_in`` (``confidence`` None, ``source``
-    ``'tracker'``).
+    ``start``: the fixed shape, the expected face size and the Fitters; ``box``: track instead of
+    detecting, the landmarks placed in this box by ``detector.landmarks_in`` (``source`` ``'tracker'``).
     """
     start = start if start is not None else FrameStart()
     fitters = start.fitters if start.fitters is not None and start.fitters.model is model else Fitters(model)

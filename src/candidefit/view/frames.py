@@ -67,20 +67,15 @@ def encode_jpeg(image: np.ndarray, side: int, quality: int, path: Path, video_fr
     return Background(buf.tobytes(), int(image.shape[1]), int(image.shape[0]), image.shape[1] / w, video_frame)
 
 
-def _kept(wanted: Sequence[int]) -> tuple[list[int], int]:
-    """The distinct wanted frames, every ``stride``-th of them so that at most :data:`MAX_TRACK_IMAGES`."""
-    frames = sorted({int(k) for k in wanted if k >= 0})
-    stride = max(1, math.ceil(len(frames) / MAX_TRACK_IMAGES))
-    return frames[::stride], stride
-
-
 def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
     """The frames ``wanted`` (video frame indices, any order) of ``video`` as :class:`FrameImages`;
     InputError when the video cannot be read or has none of them."""
     from candidefit.photo.imaging import iter_video_frames
 
     video = Path(video)
-    kept, stride = _kept(wanted)
+    distinct = sorted({int(k) for k in wanted if k >= 0})
+    stride = max(1, math.ceil(len(distinct) / MAX_TRACK_IMAGES))  # every stride-th: at most MAX_TRACK_IMAGES
+    kept = distinct[::stride]
     if not kept:
         raise InputError("no frame of the video is wanted (the table has no frame numbers)", video)
     todo = set(kept)

@@ -154,7 +154,11 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         background = _beside(path, str(doc["image"]))
         if background is None:
             notes.append(f"the photo {doc['image']} was not found")
-    return _with_background(Scene(shown_path(path.name), "photo", (frame,), image_size), background, notes, strict)
+    bg = _load_background(background, notes, strict)
+    if bg is not None:
+        notes.extend(_size_notes(bg, image_size, "the fit's image"))
+        image_size = image_size or _pixels(bg)
+    return Scene(shown_path(path.name), "photo", (frame,), image_size, bg, tuple(notes))
 
 
 def _not_finite_note(result: Any) -> str:
@@ -330,15 +334,6 @@ def _size_notes(bg: Background, size: tuple[int, int] | None, of: str) -> list[s
         return []
     return [f"the background is {shown[0]}x{shown[1]} pixels, {of} {size[0]}x{size[1]}: the mesh does not line up "
             "with it"]
-
-
-def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
-    bg = _load_background(background, notes, strict)
-    size = scene.image_size
-    if bg is not None:
-        notes.extend(_size_notes(bg, size, "the fit's image"))
-    size = size if size is not None or bg is None else _pixels(bg)
-    return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
