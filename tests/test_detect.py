@@ -19,7 +19,6 @@ from candidefit.photo.detect import (  # noqa: E402
     DlibDetector,
     LandmarkDetector,
     box_iou,
-    largest_detection,
     select_by_overlap,
 )
 from protocols import protocol_mismatches  # noqa: E402
@@ -75,7 +74,7 @@ def test_einstein_default_finds_both_faces_and_largest_is_the_annotated_one(shar
     ref = read_pts(shared_dir / "images" / "einstein.pts")
     assert len(dets) == 2
     annotated = select_by_overlap(dets, ref)
-    assert largest_detection(dets) is annotated
+    assert max(dets, key=lambda d: d.area) is annotated
     assert dets[0] is annotated  # list is largest first
     assert box_iou(np.array(annotated.box), detect.landmarks_box(ref))[0, 0] > 0.5
     other = dets[1]
@@ -201,10 +200,9 @@ def test_detection_holds_floats_and_its_own_landmarks():
         Detection(box=(5, 0, 1, 1), landmarks=np.zeros((68, 2)))
 
 
-def test_largest_and_overlap_selection():
+def test_area_and_overlap_selection():
     a, b, c = _det((0, 0, 10, 10)), _det((100, 100, 150, 150)), _det((20, 0, 40, 20))
-    assert largest_detection([a, b, c]) is b
-    assert largest_detection([]) is None
+    assert (a.area, b.area, c.area) == (100.0, 2500.0, 400.0)
     ref = np.array([[22.0, 2.0], [38.0, 18.0], [30.0, 10.0]])
     assert select_by_overlap([a, b, c], ref) is c
     assert select_by_overlap([a, b], ref) is None  # no overlap at all

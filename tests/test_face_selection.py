@@ -16,7 +16,6 @@ from candidefit.photo.detect import (
     Detection,
     box_iou,
     landmarks_box,
-    largest_detection,
     select_faces,
 )
 from candidefit.photo.pipeline import FaceSearch, fit_image
@@ -51,7 +50,7 @@ def test_a_detection_without_a_score_counts_as_min_score():
 def test_score_overrules_size_only_for_much_weaker_evidence():
     # the audit's emblem: a larger box scoring 0.12 beside a face scoring 1.53
     emblem, face = _det(0, 250, 0.12), _det(300, 120, 1.53)
-    assert largest_detection([emblem, face]) is emblem  # the old rule
+    assert emblem.area > face.area  # the old rule (the largest box) picked the emblem
     assert select_faces([emblem, face]) == [face]
     assert select_faces([emblem, face], all_faces=True) == [face, emblem]  # the pick first
     # einstein.jpg: the tilted main face (87 px, 0.072) beside a seated man (53 px, 0.934)
@@ -117,7 +116,7 @@ def test_default_pick_is_the_real_face_not_the_larger_decoy(shared_dir, detector
     img, real_region = compose_decoy(shared_dir)
     dets = detector.detect(img)
     assert len(dets) == 2
-    decoy = largest_detection(dets)
+    decoy = max(dets, key=lambda d: d.area)
     face = next(d for d in dets if d is not decoy)
     assert box_iou(np.array([face.box]), np.array(real_region))[0, 0] > 0.3
     assert decoy.area > 2 * face.area  # the decoy's box is larger ...

@@ -18,8 +18,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
+from candidefit.photo.imaging import _cv2, as_bgr
 
-__all__ = ["dlib_settings", "Detection", "LandmarkDetector", "BoxLandmarker", "DlibDetector", "largest_detection",
+__all__ = ["dlib_settings", "Detection", "LandmarkDetector", "BoxLandmarker", "DlibDetector",
            "select_faces", "MIN_SCORE_DEFAULT", "SCORE_MARGIN", "select_by_overlap", "box_iou", "landmarks_box",
            "INSTALL_HINT", "AUTO_SMALL_IMAGE_SIDE", "SizedDetector", "PYRAMID_STEP", "AUTO_MIN_FACE_FRACTION",
            "SIZED_FACE_PX", "pyramid_levels"]
@@ -144,13 +145,6 @@ def box_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> np.ndarray:
     return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
 
 
-def largest_detection(detections: Sequence[Detection]) -> Detection | None:
-    """The detection with the largest box area, or None if there is none."""
-    if not detections:
-        return None
-    return max(detections, key=lambda d: d.area)
-
-
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
                  all_faces: bool = False, near: Sequence[float] | None = None) -> list[Detection]:
     """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score counts as
@@ -228,8 +222,6 @@ def _import_dlib():
 
 
 def _import_cv2():
-    from candidefit.photo.imaging import _cv2
-
     return _cv2("landmark detection", INSTALL_HINT)
 
 
@@ -241,8 +233,6 @@ def _load_model(kind: str, path: str):
 
 def _to_rgb(image: np.ndarray) -> np.ndarray:
     """Contiguous RGB uint8 copy of a BGR, BGRA or grey image (:func:`~candidefit.photo.imaging.as_bgr`)."""
-    from candidefit.photo.imaging import as_bgr
-
     cv2 = _import_cv2()
     return cv2.cvtColor(as_bgr(image, "an image"), cv2.COLOR_BGR2RGB)
 
@@ -369,8 +359,6 @@ class DlibDetector:
     def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
         """Scans at upsampling ``levels`` that skip the ``skipped`` largest levels of each pyramid, the
         boxes mapped back to ``rgb``'s pixels as dlib maps its own (docs/research/detectors.md)."""
-        if skipped == 0:
-            return [self._scan(rgb, lv) for lv in levels]
         dlib = self._dlib
         down6, down2, rect = dlib.pyramid_down(6), dlib.pyramid_down(2), dlib.rectangle
         scans = []
@@ -438,7 +426,7 @@ class DlibDetector:
         self.last_timing = {"detection": 0.0, "landmarks": time.perf_counter() - t0}
         return det
 
-    def _landmarks(self, rgb: np.ndarray, box: Sequence[float]) -> np.ndarray:
+    def _landmarks(self, rgb: np.ndarray, box: Sequence[float] | np.ndarray) -> np.ndarray:
         """The shape predictor's 68 points (N, 2) of the face in ``box``."""
         shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in box)))
         return np.array([(p.x, p.y) for p in shape.parts()], dtype=float)

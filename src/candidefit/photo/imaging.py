@@ -4,9 +4,11 @@ file raises InputError naming it; every file is written atomically.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
+import sys
 import warnings
 from collections.abc import Callable, Generator, Iterator
 from contextlib import ExitStack, contextmanager, suppress
@@ -121,8 +123,6 @@ _MIN_MAX_BYTES = 64 * 2**20
 @contextmanager
 def c_stderr_silenced() -> Iterator[None]:
     """Send what C libraries print on file descriptor 2 to ``/dev/null`` while inside."""
-    import sys
-
     try:
         sys.stderr.flush()
         saved = os.dup(2)
@@ -148,8 +148,6 @@ def image_header_size(data: bytes) -> tuple[int, int] | int | None:
         from PIL import Image
     except ImportError:
         return None
-    import io
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # DecompressionBombWarning: we judge the size ourselves
@@ -502,12 +500,10 @@ def _open_writer(name: str | Path, fourcc: str, fps: float, size: tuple[int, int
     """An H.264 (:data:`H264_FOURCCS`) or OpenCV writer of ``name``; raises InputError naming ``shown``."""
     if fourcc in H264_FOURCCS:
         try:
-            import av  # noqa: F401, PLC0415
-        except ImportError:
+            return _H264Writer(name, fps, size)
+        except ImportError:  # of av
             raise InputError("writing H.264 video (which browsers play) needs PyAV: pip install "
                              "'candidefit[image]' (or the av package)", path=shown) from None
-        try:
-            return _H264Writer(name, fps, size)
         except OSError as exc:
             raise cannot_write(shown, exc) from None
     cv2 = _cv2()
@@ -561,7 +557,7 @@ class VideoOverlayWriter:
         return self
 
     def write(self, frame: np.ndarray) -> None:
-        """Append one ``HxWx3`` ``uint8`` BGR frame (grey is converted)."""
+        """Append one ``HxWx3`` ``uint8`` BGR frame of the first one's size (grey is converted)."""
         frame = as_bgr(frame, "a video frame")
         size = (frame.shape[1], frame.shape[0])
         if self._stack is None:

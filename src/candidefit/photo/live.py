@@ -10,12 +10,15 @@ import stat
 import time
 import warnings
 from collections.abc import Generator
+from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.photo.detect import _import_cv2
 from candidefit.photo.imaging import VideoFrames, c_stderr_silenced, capture_rates
 from candidefit.util.files import file_kind
+from candidefit.util.paths import stored_path
 
 __all__ = ["source_frames", "open_source", "check_source", "source_name", "pose_line", "ypr_text"]
 
@@ -29,9 +32,7 @@ def _capture_target(source: str) -> int | str:
 
 
 def check_source(source: str) -> None:
-    """Refuse (InputError, ``param='source'``) a path OpenCV would wait on forever: a FIFO, a
-    socket, a folder.
-    """
+    """Refuse (InputError, ``param='source'``) a path OpenCV would wait on forever: a FIFO, a socket, a folder."""
     target = _capture_target(source)
     if isinstance(target, int) or "://" in target:
         return
@@ -60,10 +61,6 @@ def source_record(source: str) -> str:
     >>> source_record("0"), source_record("rtsp://me:pw@cam.local/live")
     ('camera 0', 'rtsp://cam.local/live')
     """
-    from urllib.parse import urlsplit, urlunsplit
-
-    from candidefit.util.paths import stored_path
-
     target = _capture_target(source)
     if isinstance(target, int):
         return f"camera {target}"
@@ -100,8 +97,6 @@ def open_source(source: str) -> VideoFrames:
     (``fps`` 30 when undeclared); InputError naming the source when it cannot be opened or
     delivers nothing.
     """
-    from candidefit.photo.detect import _import_cv2
-
     cv2 = _import_cv2()
     check_source(source)
     target = _capture_target(source)
@@ -121,9 +116,7 @@ def open_source(source: str) -> VideoFrames:
 
 
 def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: int = 3) -> str:
-    """One frame's line: the head pose (degrees) and the ``strongest`` action units by magnitude
-    (``names`` in parameter order).
-    """
+    """One frame's line: the head pose (degrees) and the ``strongest`` action units (``names``) by magnitude."""
     if face is None:
         return f"frame {index}: no face"
     a = np.asarray(face.result.parameters.a, dtype=float)

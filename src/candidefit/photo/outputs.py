@@ -17,6 +17,8 @@ from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
+from candidefit.photo.imaging import draw_overlay, encode_image, line_thickness, mesh_edges
+from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.pipeline import FaceFit, ImageFit
 from candidefit.util.atomic import TMP_PREFIX, cannot_write, remove_stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
@@ -26,8 +28,8 @@ __all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir"
 
 
 def check_output_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed, check that files can be written into it and remove the
-    temporary files killed runs left there; InputError naming the folder otherwise."""
+    """Create ``path`` if needed, check that files can be written into it and remove the temporary
+    files killed runs left there; InputError naming the folder otherwise."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError("output folder is a file", path)
@@ -101,19 +103,13 @@ def _owned_by(name: str, pattern: str) -> Callable[[str], bool]:
 
 
 def _face_thickness(shape, landmarks: np.ndarray) -> int:
-    """Line width for one face: the image's default, but thinner on small faces (1 px per
-    150 px of the feature points' extent), so that the marks do not hide a small face."""
-    from candidefit.photo.imaging import line_thickness
-
+    """Line width for one face: the image's default, but 1 px per 150 px of a smaller face's extent."""
     extent = float(np.ptp(landmarks, axis=0).max()) if len(landmarks) else 0.0
     return max(1, min(line_thickness(shape), int(round(extent / 150.0))))
 
 
 def overlay_image(fit: ImageFit, model: CandideModel | None = None) -> np.ndarray:
-    """A new BGR image: ``fit.image`` with every fitted face drawn (wireframe with ``model``'s
-    triangles, landmarks as dots, fitted positions as crosses)."""
-    from candidefit.photo.imaging import draw_overlay, mesh_edges
-
+    """A new BGR image: ``fit.image`` with every fitted face drawn (:func:`~candidefit.photo.imaging.draw_overlay`)."""
     out = fit.image
     if out is None:
         raise InputError("no image to draw the overlay on")
@@ -129,7 +125,7 @@ _PHOTO_FILES = r"(_overlay\.png|_face\d+\.(obj|ply|glb|off|stl|morph\.glb)|\.ope
 
 def photo_set(out_dir: str | Path, stem: str, inputs: dict[str, Any]) -> FileSet:
     """The output set ``stem`` of a photo in ``out_dir`` that must not replace ``inputs`` (parameter name ->
-    path); its ``check_owned()`` refuses, before the photo is fitted, what it must not replace."""
+    path; ``check_owned()`` refuses that before the photo is fitted)."""
     return FileSet(out_dir, f"{stem}.json", owned=_owned_by(stem, _PHOTO_FILES), inputs=inputs)
 
 
@@ -139,8 +135,7 @@ OUTPUT_IMAGE_SUFFIXES = ("_overlay.png",)
 
 
 def is_output_image(name: str | os.PathLike) -> bool:
-    """Whether the file name is one of candidefit's own images (:data:`OUTPUT_IMAGE_SUFFIXES`), which
-    a folder scan skips as a photo.
+    """Whether the file name is one of candidefit's own images (:data:`OUTPUT_IMAGE_SUFFIXES`).
 
     >>> is_output_image("ovl/obama_overlay.png"), is_output_image("obama.png")
     (True, False)
@@ -163,8 +158,6 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
     ``mesh_frame`` (``'y-up'`` or ``'camera'``); ``extra``: keys added to the JSON. Returns the JSON
     object written (``candidefit_version``, ``fit.to_dict()``, ``outputs``).
     """
-    from candidefit.photo.imaging import encode_image
-
     out_dir = check_output_dir(out_dir)
     stem = name or (output_name(Path(fit.source).stem)[0] if fit.source else "landmarks")
     outputs: dict[str, Any] = {"name": stem, "json": str(out_dir / f"{stem}.json"), "overlay": None,
@@ -196,18 +189,14 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
 
 
 def openface_text(fit: ImageFit, model: CandideModel) -> str:
-    """OpenFace 2.0's CSV of a photo (:mod:`candidefit.photo.openface`): one row per face (``frame``
-    1, ``face_id`` its index, ``timestamp`` 0), or one failed row without a face."""
-    from candidefit.photo.openface import openface_columns, openface_csv, openface_row
-
+    """OpenFace 2.0's CSV of a photo: one row per face (``face_id`` its index), or one failed row."""
     columns = openface_columns(fit.faces[0].scheme if fit.faces else "ibug68")
     faces: list[FaceFit | None] = list(fit.faces) or [None]
     return openface_csv([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
 
 
 def write_set_file(files: FileSet, fname: str, data: bytes) -> str:
-    """Write ``data`` as ``fname`` of the set ``files`` (:class:`candidefit.io.fileset.FileSet`);
-    its final path (InputError naming the file when it cannot be written)."""
+    """Write ``data`` as ``fname`` of the set ``files``; its final path (InputError naming the file if not)."""
     try:
         files.temp(fname).write_bytes(data)
     except OSError as exc:

@@ -17,10 +17,14 @@ from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions, merge_options
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
+from candidefit.photo.detect import MIN_SCORE_DEFAULT, SizedDetector, landmarks_box, select_faces
+from candidefit.photo.imaging import as_bgr, read_image
 from candidefit.util.files import DEFAULT_MAX_PIXELS
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.paths import stored_path
 
 if TYPE_CHECKING:
     from candidefit.photo.warmstart import WarmStart
@@ -101,9 +105,6 @@ def _float_box(box) -> tuple[float, float, float, float]:
 def _image_and_size(image, image_size, have_landmarks: bool, max_pixels: int | None
                     ) -> tuple[np.ndarray | None, str | None, tuple[int, int], tuple[str, ...]]:
     """:func:`fit_image`'s picture (or None), its stored path, its size and the warnings of reading it."""
-    from candidefit.photo.imaging import as_bgr, read_image
-    from candidefit.util.paths import stored_path
-
     if isinstance(image, (str, Path)):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -126,12 +127,7 @@ def _given_landmarks(landmarks, scheme: str | LandmarkScheme,
                      model: CandideModel) -> tuple[np.ndarray, LandmarkScheme, float]:
     """The given landmarks of one face (a file or an array), their scheme, and the seconds taken."""
     t = time.perf_counter()
-    if isinstance(landmarks, (str, Path)):
-        from candidefit.io.landmarks import read_landmarks
-
-        lm = read_landmarks(landmarks)
-    else:
-        lm = np.asarray(landmarks, dtype=float)
+    lm = read_landmarks(landmarks) if isinstance(landmarks, (str, Path)) else np.asarray(landmarks, dtype=float)
     sch = scheme if isinstance(scheme, LandmarkScheme) else get_scheme(scheme, model)
     if lm.ndim != 2 or lm.shape[1] != 2 or lm.shape[0] != sch.n_points:
         where = str(landmarks) if isinstance(landmarks, (str, Path)) else None
@@ -159,8 +155,6 @@ def _detected_faces(img, detector, model: CandideModel, timing: dict, search: Fa
         raise InputError("no detector and no landmarks: pass detector= (candidefit.photo.detectors.make_detector()) "
                          "or landmarks=", param="detector")
     t = time.perf_counter()
-    from candidefit.photo.detect import MIN_SCORE_DEFAULT, SizedDetector, select_faces
-
     sized = start.face_size is not None and isinstance(detector, SizedDetector)
     dets = list(detector.detect_sized(img, start.face_size) if sized else detector.detect(img))
     timing["detection"] = time.perf_counter() - t
@@ -240,8 +234,6 @@ def fit_image(
     n_detected: int | None = None  # None: no detection ran
     if landmarks is not None:
         lm, sch, timing["landmarks"] = _given_landmarks(landmarks, scheme, model)
-        from candidefit.photo.detect import landmarks_box
-
         found = [(lm, sch, landmarks_box(lm), None, "landmarks",
                   {"detection": None, "landmarks": timing["landmarks"]})]
     else:

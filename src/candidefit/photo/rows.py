@@ -92,9 +92,8 @@ def _nan_float(value) -> float:
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None, animation: np.ndarray | None = None,
               shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
     """One row of the per-frame table (NaN without a face); ``animation`` overrides the result's
-    actions (smoothed: ``e_flip`` is then the smoothed mesh's);
-    ``warm_start``: the warm-started fit was kept; ``detected``: the frame was scanned by the face
-    detector; ``warnings``: the face's sanity-check codes (:func:`warning_codes`).
+    actions (smoothed: ``e_flip`` is then the smoothed mesh's); ``warm_start``: the warm-started fit
+    was kept; ``detected``: the frame was scanned by the face detector.
     """
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
     row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,

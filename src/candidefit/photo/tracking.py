@@ -18,13 +18,15 @@ from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
+from candidefit.fit.person import PersonView, spread_views
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tables import TABLE_NAMINGS, have_pyarrow, short_table, write_table_files
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
-from candidefit.photo.detect import NMS_IOU, box_iou
+from candidefit.photo.detect import NMS_IOU, BoxLandmarker, box_iou
+from candidefit.photo.imaging import VideoOverlayWriter, draw_overlay, is_image_name, iter_video_frames, mesh_edges
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
@@ -39,6 +41,7 @@ from candidefit.photo.warmstart import (
 )
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.paths import stored_path
 from candidefit.util.signals import Interrupted, signal_of
 
 __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
@@ -133,7 +136,6 @@ class TrackResult:
     model_fingerprint: str | None = None
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
-    openface_columns: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
 
     @property
@@ -154,6 +156,8 @@ class TrackResult:
         shared ``shape`` by unit name, ``timing``, ``outputs``, warnings (``frame_warnings``: the
         frames by sanity-check code)."""
         fps = {k: (self.n_frames / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
+        names = [c[len("shape:"):] for c in self.rows[0] if c.startswith("shape:")] if self.rows else []
+        shape = None if self.shape is None or not names else dict(zip(names, self.shape.tolist(), strict=True))
         return to_jsonable(versioned({**self.settings, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
@@ -168,15 +172,8 @@ class TrackResult:
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
-                       "shape": self.shape_dict(),
+                       "shape": shape,
                        "outputs": self.files, "warnings": self.warnings}))
-
-    def shape_dict(self) -> dict[str, float] | None:
-        """The shared shape parameters by unit name (None before the shape settled)."""
-        if self.shape is None or not self.rows:
-            return None
-        names = [c[len("shape:"):] for c in self.rows[0] if c.startswith("shape:")]
-        return {n: float(v) for n, v in zip(names, self.shape, strict=True)}
 
 
 def track_video(
@@ -207,9 +204,6 @@ def track_video(
     options, an output folder that cannot be written, or an overlay video that reads back short
     (nothing of the set is then written).
     """
-    from candidefit.photo.detect import BoxLandmarker
-    from candidefit.photo.imaging import is_image_name, iter_video_frames
-
     model = given_model(model)
     experiment = fit_kwargs.pop("experiment", None)
     opts = merge_options(options, fit_kwargs)
@@ -300,7 +294,6 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     None; on another exception the output set is discarded and the exception raised."""
     progress = progress or (lambda done, total: None)
     try:
-        out.open()
         progress(0, expected)
         for index, t_s, frame in frames:
             if max_frames is not None and index >= max_frames:
@@ -337,12 +330,11 @@ class _FrameLoop:
         self.rows: list[dict] = []
         self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68"))
         self.openface: list[dict] = []
-        self.shapes: list[np.ndarray] = []
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
         self.fixed_shape = self.given
-        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
+        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled until the shape is fixed
         self.scheme: str | None = None  # the first face's landmark scheme
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
@@ -366,9 +358,7 @@ class _FrameLoop:
             self.scheme = self.scheme or face.scheme
             self.guard.record(face)
             if self.fixed_shape is None:
-                self.shapes.append(face.result.parameters.s.copy())
-                if self.identity is not None:
-                    self.views.append((index, face, (frame.shape[1], frame.shape[0])))
+                self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
         else:
             self.guard.reset()
@@ -394,8 +384,9 @@ class _FrameLoop:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
         pool = self._pool()
-        if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
-            self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
+        if pool is not None and self.fixed_shape is None and len(self.views) >= pool:
+            shapes = [f.result.parameters.s for _, f, _ in self.views]
+            self.fixed_shape = np.median(np.array(shapes), axis=0) if self.identity is None else self._joint()
             self.guard.anchor = None  # the next frame is fitted cold with this shape: the new anchor
         self.stages["total"] = time.perf_counter() - self.t_start
 
@@ -409,15 +400,13 @@ class _FrameLoop:
         pool = self._pool()
         if pool is not None and self.fixed_shape is None and interrupted is None:
             why = f" (auto: {self.settle_frames} keyframes among the first {pool})" * (self.identity == "auto")
-            n = len(self.shapes)
+            n = len(self.views)
             warnings.warn(f"{video}: the shape was never fixed: {n} frame{'s' * (n != 1)} with a face, {pool} "
                           f"needed{why}; each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
         """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
         pose and expression, :func:`candidefit.fit.person.spread_views`)."""
-        from candidefit.fit.person import PersonView, spread_views
-
         views = self.views
         if self.identity == "auto" and self.settle_frames is not None:
             views = [views[k] for k in sorted(spread_views([f.result for _, f, _ in views], self.settle_frames))]
@@ -462,7 +451,7 @@ class _FrameLoop:
         self.guard.reset()
         if self.smoother is not None:
             self.smoother.reset()
-        self.fixed_shape, self.shapes, self.views = self.given, [], []
+        self.fixed_shape, self.views = self.given, []
         fit = _refit_cold(fit, self.model, self.options, self.fixed_shape, self.fitters)
         self.guard.anchor = fit.faces[0].result
         return fit
@@ -511,8 +500,6 @@ class _TrackWriter:
     files ``track`` asks for (:meth:`commit`)."""
 
     def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
-        from candidefit.photo.imaging import VideoOverlayWriter, mesh_edges
-
         self.video, self.stem, self.model, self.track = video, stem, model, track
         self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
@@ -527,18 +514,11 @@ class _TrackWriter:
             self.fset.discard()
             raise
 
-    def open(self) -> None:
-        """Open the overlay video."""
-        if self.writer is not None:
-            self.writer.__enter__()
-
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
         """Append a frame with the face's wireframe (of the smoothed actions, if given) to the overlay video."""
         if self.writer is None:
             return
         if face is not None:
-            from candidefit.photo.imaging import draw_overlay
-
             r = face.result
             v = r.mesh.v_hat if animation is None else self.model.deform(r.parameters.s, animation)
             frame = draw_overlay(frame, r.camera.project(v), self.edges, r.mesh.landmarks, r.mesh.projected_landmarks)
@@ -573,8 +553,7 @@ class _TrackWriter:
                              complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
                              timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
                              model_fingerprint=self.model.fingerprint, options=loop.options,
-                             openface_table=loop.openface, openface_columns=loop.openface_columns,
-                             settings=loop.settings())
+                             openface_table=loop.openface, settings=loop.settings())
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
@@ -589,8 +568,6 @@ class _TrackWriter:
         with target:
             self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            from candidefit.util.paths import stored_path
-
             doc = versioned({"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()})
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)

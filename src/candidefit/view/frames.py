@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.photo.imaging import iter_video_frames
 
 __all__ = ["Background", "FrameImages", "encode_jpeg", "read_frame_images", "image_of_row", "MAX_TRACK_IMAGES",
            "MAX_TRACK_IMAGE_BYTES", "TRACK_IMAGE_SIDE", "TRACK_JPEG_QUALITY"]
@@ -70,8 +71,6 @@ def encode_jpeg(image: np.ndarray, side: int, quality: int, path: Path, video_fr
 def read_frame_images(video: str | Path, wanted: Sequence[int]) -> FrameImages:
     """The frames ``wanted`` (video frame indices, any order) of ``video`` as :class:`FrameImages`;
     InputError when the video cannot be read or has none of them."""
-    from candidefit.photo.imaging import iter_video_frames
-
     video = Path(video)
     distinct = sorted({int(k) for k in wanted if k >= 0})
     stride = max(1, math.ceil(len(distinct) / MAX_TRACK_IMAGES))  # every stride-th: at most MAX_TRACK_IMAGES

@@ -9,13 +9,16 @@ import base64
 import json
 import re
 from contextlib import suppress
+from html import escape
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError
+from candidefit.io.fileset import check_not_input
 from candidefit.model.candide import CandideModel
 from candidefit.view.scene import Scene, ViewFrame
 
@@ -108,10 +111,6 @@ def _script_json(obj: Any) -> str:
 
 def render_page(scene: Scene, model: CandideModel) -> str:
     """The self-contained HTML page of ``scene`` (no network needed to open it)."""
-    from html import escape
-
-    from candidefit._version import __version__
-
     values = {"TITLE": escape(f"{scene.title} - candidefit view"), "VERSION": escape(__version__),
               "CSS": _asset("viewer.css"), "JS": _asset("viewer.js").replace("</", "<\\/"),
               "DATA": _script_json(page_data(scene, model))}
@@ -125,8 +124,6 @@ _PAGE_MARK = b'<meta name="generator" content="candidefit '
 def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) -> None:
     """InputError when a page written to ``path`` would replace one of ``inputs`` (parameter name ->
     path) or an existing file that is not an earlier page of candidefit."""
-    from candidefit.io.fileset import check_not_input
-
     check_not_input(path, inputs)
     with suppress(OSError), open(path, "rb") as f:  # none there (a folder, unreadable: the write says why)
         if _PAGE_MARK not in f.read(1024):

@@ -14,12 +14,16 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.fit.result import check_same_model
+from candidefit.fit.result import FitResult, check_same_model
+from candidefit.fit.uncertainty import typical_ranges, undetermined
 from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
+from candidefit.io.tables import read_track_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
-from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name
+from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name, iter_video_frames, read_image
 from candidefit.photo.rows import se_columns
+from candidefit.util.files import read_regular_file
+from candidefit.util.jsonable import parse_json
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
@@ -72,8 +76,6 @@ class Scene:
 # --- reading files --------------------------------------------------------------------------------
 
 def _read_text(path: Path, what: str) -> str:
-    from candidefit.util.files import read_regular_file
-
     data = read_regular_file(path, MAX_INPUT_BYTES, what)
     try:
         return data.decode("utf-8-sig")
@@ -114,9 +116,6 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     ``image`` of ``fit --json``'s output for several photos, shown over ``background`` (default: the
     file's ``image``). InputError for a file that is no candidefit result, a face or image out of
     range (``param``), or a result of another model."""
-    from candidefit.fit.result import FitResult
-    from candidefit.util.jsonable import parse_json
-
     path = Path(path)
     doc = parse_json(_read_text(path, "result"), path, "a candidefit result")
     if isinstance(doc, Mapping):
@@ -216,8 +215,6 @@ def _track_frame(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray
 def _undetermined_of_row(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray) -> tuple[str, ...]:
     """The short ids of the units whose ``_se`` cell exceeds their typical range ``ranges`` (the
     fit's rule, :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
-    from candidefit.fit.uncertainty import undetermined
-
     se = np.array([row.get(c, np.nan) for c in se_columns(model)], dtype=float)
     ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
     return tuple(ids[i] for i in undetermined(se, ranges))
@@ -228,8 +225,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     ``background`` (default the manifest's ``video``; another size than that video's: a note). A
     ``face`` other than 0 is a note (a track has one face). InputError for another format, missing
     columns (a table of another model) or no frame rows."""
-    from candidefit.io.tables import read_track_table
-
     path = Path(path)
     broken: list[int] = []
     rows = read_track_table(path, model, broken)
@@ -261,8 +256,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if strict and video is not None and bg is not None:  # another background than the track's video
         own = _load_background(video, [], False)
         notes.extend(_size_notes(bg, None if own is None else _pixels(own), "the track's video"))
-    from candidefit.fit.uncertainty import typical_ranges
-
     ranges = typical_ranges(model)  # once per table, not per row
     frames = tuple(_track_frame(r, model, ranges, image_size, k, None if images is None else image_of_row(images, n))
                    for k, (r, n) in enumerate(zip(rows, numbers, strict=True)))
@@ -276,8 +269,6 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
     manifest = path.with_suffix(".json")
     if not manifest.is_file():
         return None, [f"no manifest {manifest.name} beside the table: no video frame shown"]
-    from candidefit.util.jsonable import parse_json
-
     try:
         doc = parse_json(_read_text(manifest, "track manifest"), manifest, "a track manifest")
         video, fp = doc.get("video"), doc.get("model_fingerprint")
@@ -296,8 +287,6 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
 def read_background(path: str | Path) -> Background:
     """The photo at ``path`` (or a video's first frame) as a JPEG of at most
     :data:`MAX_BACKGROUND_SIDE` pixels; InputError when it cannot be read or OpenCV is missing."""
-    from candidefit.photo.imaging import iter_video_frames, read_image
-
     path = Path(path)
     video = is_video_name(path)
     if video:
@@ -310,7 +299,7 @@ def read_background(path: str | Path) -> Background:
 
 def _load_background(path: str | Path | None, notes: list[str], strict: bool,
                      read: Callable[[str | Path], Any] = read_background) -> Any:
-    """``read(path)`` (:func:`read_background`); when not ``strict``, None with a note saying why it failed."""
+    """``read(path)``; when not ``strict``, None with a note saying why it failed."""
     if path is None:
         return None
     try:

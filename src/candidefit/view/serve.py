@@ -43,30 +43,21 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         pass
 
 
-class PageServer:
-    """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one), as a
-    context manager that releases the port; InputError (``param='port'``) when the port cannot be used."""
+class PageServer(http.server.ThreadingHTTPServer):
+    """An HTTP server of one page ``html`` on 127.0.0.1 at ``url`` (``port`` 0: a free one); as a
+    context manager it releases the port. InputError (``param='port'``) when the port cannot be used."""
+
+    daemon_threads = True
 
     def __init__(self, html: str, port: int = 0):
         handler = type("PageHandler", (_Handler,), {"page": html.encode("utf-8")})
         try:
-            self._server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
+            super().__init__(("127.0.0.1", port), handler)
         except OSError as exc:
             why = "is in use" if exc.errno == errno.EADDRINUSE else f"cannot be served ({exc.strerror or exc})"
             raise InputError(f"port {port} {why}: give another one, or 0 for a free one", param="port") from None
-        self._server.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self._server.server_address[1]}/"
+        self.url = f"http://127.0.0.1:{self.server_address[1]}/"
 
     def serve_until(self) -> None:
-        """Answer requests until Ctrl-C (KeyboardInterrupt propagates) or :meth:`shutdown`."""
-        self._server.serve_forever(poll_interval=0.2)
-
-    def shutdown(self) -> None:
-        """End :meth:`serve_until` (called from another thread)."""
-        self._server.shutdown()
-
-    def __enter__(self) -> PageServer:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._server.server_close()  # releases the port
+        """Answer requests until Ctrl-C (KeyboardInterrupt propagates) or ``shutdown()`` from another thread."""
+        self.serve_forever(poll_interval=0.2)
