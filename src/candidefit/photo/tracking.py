@@ -116,10 +116,11 @@ class TrackOptions:
 class TrackResult:
     """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and ``columns``; the
     shared ``shape`` once settled; ``files`` (``name``, ``table``, ``video``, ``json``, ``openface``,
-    ``gltf``); the OpenFace CSV's rows (``openface_table``); the frames whose warm start was rejected
-    (``warm_start_rejected``) or that were detected ahead of the schedule (``redetected``), each with
-    the reason; ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds per
-    stage (``timing``); the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
+    ``gltf``); ``warnings``; the OpenFace CSV's rows (``openface_table``); the frames whose warm start
+    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule (``redetected``),
+    each with the reason; ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds
+    per stage (``timing``); the ``detect_every`` and ``smooth`` used, the model's fingerprint, the fit
+    ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
     columns: list
@@ -533,16 +534,16 @@ class _TrackWriter:
         """Commit the set of ``loop``'s frames (:meth:`_commit`); interrupted while finishing the
         complete set: the frames are kept as the partial set."""
         try:
-            return self._commit(self.writer, loop, wlist, interrupted)
+            return self._commit(loop, wlist, interrupted)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or self.fset.committed:
                 raise
             self.fset.discard()
-            return self._commit(None, loop, wlist, int(signal_of(exc)))
+            return self._commit(loop, wlist, int(signal_of(exc)))
         finally:
             self.fset.discard()
 
-    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
+    def _commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Finish and commit the set: complete (``NAME_track.json``, the table, the verified video), or
         for an interrupted run the separate set ``NAME_track.partial.json`` (table, no video).
         """
@@ -561,8 +562,8 @@ class _TrackWriter:
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES), marks=_MARKS)
             base = f"{stem}_track.partial"
         else:
-            if writer is not None:
-                writer.close()  # verified: raises if the file reads back short
+            if self.writer is not None:
+                self.writer.close()  # verified: raises if the file reads back short
                 files["video"] = str(out_dir / f"{stem}_overlay.mp4")
             target, base = fset, f"{stem}_track"
         with target:
