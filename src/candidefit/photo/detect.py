@@ -18,8 +18,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from candidefit.errors import InputError
+from candidefit.photo.imaging import _cv2, as_bgr
 
-__all__ = ["dlib_settings", "Detection", "LandmarkDetector", "BoxLandmarker", "DlibDetector", "largest_detection",
+__all__ = ["dlib_settings", "Detection", "LandmarkDetector", "BoxLandmarker", "DlibDetector",
            "select_faces", "MIN_SCORE_DEFAULT", "SCORE_MARGIN", "select_by_overlap", "box_iou", "landmarks_box",
            "INSTALL_HINT", "AUTO_SMALL_IMAGE_SIDE", "SizedDetector", "PYRAMID_STEP", "AUTO_MIN_FACE_FRACTION",
            "SIZED_FACE_PX", "pyramid_levels"]
@@ -144,21 +145,13 @@ def box_iou(boxes_a: ArrayLike, boxes_b: ArrayLike) -> np.ndarray:
     return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
 
 
-def largest_detection(detections: Sequence[Detection]) -> Detection | None:
-    """The detection with the largest box area, or None if there is none."""
-    if not detections:
-        return None
-    return max(detections, key=lambda d: d.area)
-
-
 def select_faces(detections: Sequence[Detection], min_score: float = MIN_SCORE_DEFAULT,
                  all_faces: bool = False, near: Sequence[float] | None = None) -> list[Detection]:
-    """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score, no score,
-    counts as ``min_score``); the pick is the largest
-    box among those scoring at least ``best −`` :data:`SCORE_MARGIN` (size decides between faces of similar
-    evidence); ``all_faces``: every kept detection, the pick first, then largest first. ``near``: the
-    box of a tracked face; the pick is then the kept detection overlapping it most if their IoU is
-    above :data:`NMS_IOU` (the same face).
+    """The faces to fit: detections scoring below ``min_score`` are dropped (a NaN score counts as
+    ``min_score``); the pick is the largest box among those scoring at least ``best −``
+    :data:`SCORE_MARGIN`; ``all_faces``: every kept detection, the pick first, then largest first.
+    ``near``: the box of a tracked face; the pick is then the kept detection overlapping it most if
+    their IoU is above :data:`NMS_IOU` (the same face).
     """
     if not math.isfinite(min_score):
         raise InputError(f"min_score must be a finite number, got {min_score}", param="min_score")
@@ -205,9 +198,8 @@ def _nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndar
 
 
 def _model_file(name: str) -> Path:
-    """Path of a model file of ``face-recognition-models`` (located from the package's folder: its
-    own helpers import ``pkg_resources``, which setuptools >= 81 no longer ships).
-    """
+    """Path of a model file of ``face-recognition-models`` (found without its helpers: they import
+    ``pkg_resources``, which setuptools >= 81 no longer ships)."""
     try:
         spec = importlib.util.find_spec("face_recognition_models")
     except (ImportError, ValueError):
@@ -230,8 +222,6 @@ def _import_dlib():
 
 
 def _import_cv2():
-    from candidefit.photo.imaging import _cv2
-
     return _cv2("landmark detection", INSTALL_HINT)
 
 
@@ -243,8 +233,6 @@ def _load_model(kind: str, path: str):
 
 def _to_rgb(image: np.ndarray) -> np.ndarray:
     """Contiguous RGB uint8 copy of a BGR, BGRA or grey image (:func:`~candidefit.photo.imaging.as_bgr`)."""
-    from candidefit.photo.imaging import as_bgr
-
     cv2 = _import_cv2()
     return cv2.cvtColor(as_bgr(image, "an image"), cv2.COLOR_BGR2RGB)
 
@@ -279,8 +267,7 @@ def pyramid_levels(image_side: int, face_size: float | None = None) -> int:
 def dlib_settings(upsample: int | Sequence[int] | None = None,
                   detect_scale: str | float = "auto") -> tuple[tuple[int, ...] | None, str | float]:
     """The checked ``upsample`` levels (None: auto) and ``detect_scale`` of :class:`DlibDetector`,
-    without dlib; InputError naming the ``param`` otherwise.
-    """
+    without dlib; InputError naming the ``param`` otherwise."""
     levels: tuple[Any, ...] | None = None
     if upsample is not None:
         # whatever a caller passed is checked below, so the items are Any until then; not a
@@ -307,30 +294,24 @@ class DlibDetector:
     landmarks by its shape predictor.
 
     ``upsample``: how many times the image is doubled before the scan (a sequence: one scan per
-    level, merged; None: auto, docs/research/detectors.md); ``adjust_threshold``: added to the HOG
-    threshold (with ``cnn``, the lowest score kept); ``detect_scale``: the scale the face scan sees,
+    level, merged; None: auto, docs/research/detectors.md); ``detect_scale``: the scale the face scan sees,
     ``'auto'`` or a number in (0, 1] rounded to a power of :data:`PYRAMID_STEP`. Loading the models
-    takes about a second: build one detector and reuse it.
+    takes about a second: build one detector and reuse it. ``last_timing``: the seconds the last
+    call spent finding faces (``detection``) and placing their ``landmarks``.
     """
 
     name = "dlib"  # as make_detector calls it
 
-    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False, adjust_threshold: float = 0.0,
+    def __init__(self, upsample: int | Sequence[int] | None = None, cnn: bool = False,
                  detect_scale: str | float = "auto"):
-        upsample, detect_scale = dlib_settings(upsample, detect_scale)
-        if not np.isfinite(adjust_threshold):
-            raise InputError(f"adjust_threshold must be finite, got {adjust_threshold!r}")
-        self.detect_scale: str | float = detect_scale
-        self.upsample = upsample
+        self.upsample, self.detect_scale = dlib_settings(upsample, detect_scale)
         self.cnn = bool(cnn)
-        self.adjust_threshold = float(adjust_threshold)
         self._dlib = _import_dlib()
         self._predictor_path = _model_file(_PREDICTOR_FILE)
         self._cnn_path = _model_file(_CNN_FILE) if self.cnn else None
 
     def __repr__(self) -> str:
-        return (f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, adjust_threshold={self.adjust_threshold}, "
-                f"detect_scale={self.detect_scale!r})")
+        return f"DlibDetector(upsample={self.upsample!r}, cnn={self.cnn}, detect_scale={self.detect_scale!r})"
 
     @cached_property
     def _predictor(self):
@@ -350,9 +331,9 @@ class DlibDetector:
             found = [] if min(rgb.shape[:2]) * 2**level < CNN_MIN_SIDE_PX else self._face_detector(rgb, level)
             rects = [d.rect for d in found]
             scores = np.array([d.confidence for d in found], dtype=float)
-            keep = scores > self.adjust_threshold
+            keep = scores > 0.0
         else:
-            rects, scores, _ = self._face_detector.run(rgb, level, self.adjust_threshold)
+            rects, scores, _ = self._face_detector.run(rgb, level, 0.0)
             scores = np.asarray(scores, dtype=float)
             keep = np.ones(len(rects), dtype=bool)
         boxes = np.array([[r.left(), r.top(), r.right(), r.bottom()] for r in rects], dtype=float).reshape(-1, 4)
@@ -376,12 +357,8 @@ class DlibDetector:
         return pyramid_levels(max(shape[:2]), face_size)
 
     def _scans(self, rgb: np.ndarray, levels: Sequence[int], skipped: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Scans at upsampling ``levels`` of ``rgb`` that skip the ``skipped`` largest levels of each
-        scan's pyramid, the boxes mapped back to ``rgb``'s pixels as dlib maps its own
-        (docs/research/detectors.md).
-        """
-        if skipped == 0:
-            return [self._scan(rgb, lv) for lv in levels]
+        """Scans at upsampling ``levels`` that skip the ``skipped`` largest levels of each pyramid, the
+        boxes mapped back to ``rgb``'s pixels as dlib maps its own (docs/research/detectors.md)."""
         dlib = self._dlib
         down6, down2, rect = dlib.pyramid_down(6), dlib.pyramid_down(2), dlib.rectangle
         scans = []
@@ -403,15 +380,12 @@ class DlibDetector:
         return scans
 
     def detect(self, image: np.ndarray) -> list[Detection]:
-        """Detect faces and their 68 landmarks in an ``HxWx3`` BGR image (grey and BGRA accepted),
-        largest box first.
-        """
+        """Detect faces and their 68 landmarks in an ``HxWx3`` BGR image (grey, BGRA too), largest first."""
         return self._detect(image, None)
 
     def detect_sized(self, image: np.ndarray, face_size: float) -> list[Detection]:
         """:meth:`detect` for a face about ``face_size`` px wide: the scan goes as far down the pyramid as
-        keeps it :data:`SIZED_FACE_PX` px wide (none found: the full-scale scan).
-        """
+        keeps it :data:`SIZED_FACE_PX` px wide (none found: the full-scale scan)."""
         if not (isinstance(face_size, (int, float, np.number)) and math.isfinite(face_size) and face_size > 0):
             raise InputError(f"face_size must be a positive number of pixels, got {face_size!r}", param="face_size")
         return self._detect(image, float(face_size))
@@ -429,40 +403,30 @@ class DlibDetector:
         boxes = np.concatenate([b for b, _ in scans])
         scores = np.concatenate([s for _, s in scans])
         t1 = time.perf_counter()
-        self._set_timing(t1 - t0, 0.0)
+        self.last_timing = {"detection": t1 - t0, "landmarks": 0.0}
         if len(boxes) == 0:
             return []
         if len(scans) > 1:
             keep = _nms(boxes, scores, NMS_IOU)
             boxes, scores = boxes[keep], scores[keep]
-        rect = self._dlib.rectangle
-        dets = []
-        for box, score in zip(boxes, scores, strict=True):  # loop over faces (a few), not points
-            shape = self._predictor(rgb, rect(*(int(v) for v in box)))
-            pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
-            dets.append(Detection(box=tuple(box), landmarks=pts, scheme="ibug68", confidence=float(score)))
-        dets.sort(key=lambda d: -d.area)
-        self._set_timing(t1 - t0, time.perf_counter() - t1)
+        dets = sorted((Detection(tuple(box), self._landmarks(rgb, box), "ibug68", float(score))
+                       for box, score in zip(boxes, scores, strict=True)), key=lambda d: -d.area)
+        self.last_timing = {"detection": t1 - t0, "landmarks": time.perf_counter() - t1}
         return dets
 
     def landmarks_in(self, image: np.ndarray, box: Sequence[float]) -> Detection:
         """The 68 landmarks of the face in ``box`` ``(x0, y0, x1, y1)`` by the shape predictor alone (no
-        scan; ``confidence`` NaN): it puts a face into any box, so whether there is one is the caller's
-        to check.
-        """
+        scan; ``confidence`` NaN): whether there is a face is the caller's to check."""
         t0 = time.perf_counter()
         b = np.asarray(box, dtype=float).reshape(-1)
         if b.shape != (4,) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
             raise InputError(f"box must be finite (x0, y0, x1, y1) with x0 < x1 and y0 < y1, got {box!r}",
                              param="box")
-        rgb = _to_rgb(image)
-        shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in b)))
-        pts = np.array([(p.x, p.y) for p in shape.parts()], dtype=float)
-        det = Detection(box=tuple(b), landmarks=pts, scheme="ibug68", confidence=float("nan"))
-        self._set_timing(0.0, time.perf_counter() - t0)
+        det = Detection(tuple(b), self._landmarks(_to_rgb(image), b), "ibug68", float("nan"))
+        self.last_timing = {"detection": 0.0, "landmarks": time.perf_counter() - t0}
         return det
 
-    def _set_timing(self, detection: float, landmarks: float) -> None:
-        """``last_timing``: seconds of the last :meth:`detect` spent finding faces and placing
-        their landmarks (read by the pipeline for the per-stage timing)."""
-        self.last_timing = {"detection": detection, "landmarks": landmarks}
+    def _landmarks(self, rgb: np.ndarray, box: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The shape predictor's 68 points (N, 2) of the face in ``box``."""
+        shape = self._predictor(rgb, self._dlib.rectangle(*(round(float(v)) for v in box)))
+        return np.array([(p.x, p.y) for p in shape.parts()], dtype=float)

@@ -18,13 +18,15 @@ from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment, FitOptions, _real_option, merge_options
+from candidefit.fit.person import PersonView, spread_views
 from candidefit.fit.result import FitResult
 from candidefit.io.fileset import FileSet
 from candidefit.io.gltf import track_glb_bytes
 from candidefit.io.tables import TABLE_NAMINGS, have_pyarrow, short_table, write_table_files
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
-from candidefit.photo.detect import NMS_IOU, box_iou
+from candidefit.photo.detect import NMS_IOU, BoxLandmarker, box_iou
+from candidefit.photo.imaging import VideoOverlayWriter, draw_overlay, is_image_name, iter_video_frames, mesh_edges
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
@@ -39,6 +41,7 @@ from candidefit.photo.warmstart import (
 )
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.paths import stored_path
 from candidefit.util.signals import Interrupted, signal_of
 
 __all__ = ["TrackOptions", "TrackResult", "track_video", "SHAPE_SETTLE_FRAMES"]
@@ -111,14 +114,13 @@ class TrackOptions:
 
 @dataclass(frozen=True, eq=False)
 class TrackResult:
-    """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and their ``columns``;
-    the shared ``shape`` once settled (else None); ``files`` (``name``, ``table``, ``video``,
-    ``json``, and ``openface``/``gltf`` when asked for); ``warnings``; the OpenFace CSV's rows
-    (``openface_table``, :mod:`candidefit.photo.openface`) and ``openface_columns``; the frames whose warm start
-    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule
-    (``redetected``), each with the reason; ``complete`` (False: interrupted, by the signal number
-    ``interrupted``); the seconds per stage (``timing``); the ``detect_every`` and ``smooth`` used;
-    the model's fingerprint, the fit ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
+    """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and ``columns``; the
+    shared ``shape`` once settled; ``files`` (``name``, ``table``, ``video``, ``json``, ``openface``,
+    ``gltf``); ``warnings``; the OpenFace CSV's rows (``openface_table``); the frames whose warm start
+    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule (``redetected``),
+    each with the reason; ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds
+    per stage (``timing``); the ``detect_every`` and ``smooth`` used, the model's fingerprint, the fit
+    ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
     columns: list
@@ -135,7 +137,6 @@ class TrackResult:
     model_fingerprint: str | None = None
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
-    openface_columns: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
 
     @property
@@ -143,10 +144,8 @@ class TrackResult:
         return len(self.rows)
 
     def to_gltf(self, path: str | Path, model: CandideModel | None = None) -> Path:
-        """Write the track as glTF 2.0 binary to ``path`` (``.glb``) atomically: the shared shape as the
-        base, the units as morph targets, one keyframe per frame (:func:`candidefit.io.gltf.track_glb_bytes`;
-        ``model`` default :func:`~candidefit.model.lookup.load_model`); InputError without a face or pygltflib.
-        """
+        """Write the track as glTF 2.0 binary (``.glb``) atomically (:func:`candidefit.io.gltf.track_glb_bytes`);
+        InputError without a face or pygltflib."""
         return write_file(path, track_glb_bytes(given_model(model), self.rows, self.shape))
 
     @property
@@ -154,13 +153,12 @@ class TrackResult:
         return sum(1 for r in self.rows if r["face_found"])
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: ``candidefit_version``, ``settings``, fingerprint, options, frame counts, ``complete``,
-        ``interrupted_by``, the shared ``shape`` by unit name, ``timing`` (seconds and frames per second),
-        ``outputs`` (:attr:`files`), warnings (``frame_warnings``: the frames by sanity-check code,
-        :func:`candidefit.photo.rows.frame_warnings`).
-        """
-        n = self.n_frames
-        fps = {k: (n / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
+        """JSON-able summary (``NAME_track.json``): version, settings, options, frame counts, the
+        shared ``shape`` by unit name, ``timing``, ``outputs``, warnings (``frame_warnings``: the
+        frames by sanity-check code)."""
+        fps = {k: (self.n_frames / v if v > 0 else None) for k, v in self.timing.items() if v is not None}
+        names = [c[len("shape:"):] for c in self.rows[0] if c.startswith("shape:")] if self.rows else []
+        shape = None if self.shape is None or not names else dict(zip(names, self.shape.tolist(), strict=True))
         return to_jsonable(versioned({**self.settings, "model_fingerprint": self.model_fingerprint,
                        "options": None if self.options is None else self.options.to_dict(),
                        "frames": self.n_frames, "frames_with_face": self.n_found,
@@ -175,15 +173,8 @@ class TrackResult:
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
-                       "shape": self.shape_dict(),
+                       "shape": shape,
                        "outputs": self.files, "warnings": self.warnings}))
-
-    def shape_dict(self) -> dict[str, float] | None:
-        """The shared shape parameters by unit name (None before the shape settled)."""
-        if self.shape is None or not self.rows:
-            return None
-        names = [c[len("shape:"):] for c in self.rows[0] if c.startswith("shape:")]
-        return {n: float(v) for n, v in zip(names, self.shape, strict=True)}
 
 
 def track_video(
@@ -202,24 +193,18 @@ def track_video(
     """Fit every frame of a video; write ``NAME_track.csv`` (+ ``.parquet``), ``NAME_overlay.mp4``
     and ``NAME_track.json`` as one set (warm starts and re-detection: docs/tracking.md).
 
-    ``model``, ``options``, ``fit_kwargs`` as for
-    :func:`fit_image`; ``progress(done, total)`` with 0 before the first frame, then after each
-    (``total`` None if unknown); ``on_frame(index, face)`` after each (``face`` None without one);
-    ``frames``: frames already opened (:func:`candidefit.photo.live.open_source`), ``video`` then
-    only names the run; ``fit_kwargs`` may also hold ``experiment``, research settings of every
-    fit (:class:`~candidefit.fit.options.Experiment`, not a user option).
-    Interrupted (KeyboardInterrupt, or SIGTERM inside
-    :func:`candidefit.util.signals.signals_raise`), the frames done are committed as the set
-    ``NAME_track.partial.json`` (no video) and the interruption raised (KeyboardInterrupt; SIGTERM:
-    :class:`~candidefit.util.signals.Interrupted`) with their TrackResult (``complete`` False) as
-    ``partial``. InputError for a
-    photo (by its name), a missing, corrupt or empty video, one without a face in any frame, bad options, an output
-    folder that cannot be written, or an overlay video that reads back short (nothing of the set
-    is then written).
+    ``model``, ``options``, ``fit_kwargs`` as for :func:`fit_image` (``fit_kwargs`` may also hold
+    ``experiment``, :class:`~candidefit.fit.options.Experiment`); ``progress(done, total)`` with 0
+    before the first frame, then after each (``total`` None if unknown); ``on_frame(index, face)``
+    after each (``face`` None without one); ``frames``: frames already opened
+    (:func:`candidefit.photo.live.open_source`), ``video`` then only names the run. Interrupted
+    (KeyboardInterrupt, or SIGTERM inside :func:`candidefit.util.signals.signals_raise`), the frames
+    done are committed as the set ``NAME_track.partial.json`` (no video) and the interruption raised
+    (SIGTERM: :class:`~candidefit.util.signals.Interrupted`) with their TrackResult as ``partial``.
+    InputError for a photo, a missing, corrupt or empty video, one without a face in any frame, bad
+    options, an output folder that cannot be written, or an overlay video that reads back short
+    (nothing of the set is then written).
     """
-    from candidefit.photo.detect import BoxLandmarker
-    from candidefit.photo.imaging import is_image_name, iter_video_frames
-
     model = given_model(model)
     experiment = fit_kwargs.pop("experiment", None)
     opts = merge_options(options, fit_kwargs)
@@ -233,9 +218,7 @@ def track_video(
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     checked_detector(detector)  # before the output folder is made
     identity = _check_identity(track.identity, model)
-    policy = RedetectionPolicy(track.detect_every)  # checked whatever the detector
-    if not isinstance(detector, BoxLandmarker):  # it can only scan: every frame is detected
-        policy = RedetectionPolicy(1)
+    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)  # else: only scans
     video = Path(video)
     if frames is None and is_image_name(video) and video.is_file():  # as fit_image refuses a video
         raise InputError("a photo, not a video: fit_image (candidefit fit) fits photos", path=video)
@@ -312,7 +295,6 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     None; on another exception the output set is discarded and the exception raised."""
     progress = progress or (lambda done, total: None)
     try:
-        out.open()
         progress(0, expected)
         for index, t_s, frame in frames:
             if max_frames is not None and index >= max_frames:
@@ -349,12 +331,11 @@ class _FrameLoop:
         self.rows: list[dict] = []
         self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68"))
         self.openface: list[dict] = []
-        self.shapes: list[np.ndarray] = []
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
         self.fixed_shape = self.given
-        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled for a joint shape
+        self.views: list[tuple[int, FaceFit, tuple[int, int]]] = []  # the frames pooled until the shape is fixed
         self.scheme: str | None = None  # the first face's landmark scheme
         self.previous: FitResult | None = None
         self.guard = WarmStartGuard()
@@ -378,9 +359,7 @@ class _FrameLoop:
             self.scheme = self.scheme or face.scheme
             self.guard.record(face)
             if self.fixed_shape is None:
-                self.shapes.append(face.result.parameters.s.copy())
-                if self.identity is not None:
-                    self.views.append((index, face, (frame.shape[1], frame.shape[0])))
+                self.views.append((index, face, (frame.shape[1], frame.shape[0])))
             animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
         else:
             self.guard.reset()
@@ -406,8 +385,9 @@ class _FrameLoop:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the
         seconds so far."""
         pool = self._pool()
-        if pool is not None and self.fixed_shape is None and len(self.shapes) >= pool:
-            self.fixed_shape = np.median(np.array(self.shapes), axis=0) if self.identity is None else self._joint()
+        if pool is not None and self.fixed_shape is None and len(self.views) >= pool:
+            shapes = [f.result.parameters.s for _, f, _ in self.views]
+            self.fixed_shape = np.median(np.array(shapes), axis=0) if self.identity is None else self._joint()
             self.guard.anchor = None  # the next frame is fitted cold with this shape: the new anchor
         self.stages["total"] = time.perf_counter() - self.t_start
 
@@ -421,15 +401,13 @@ class _FrameLoop:
         pool = self._pool()
         if pool is not None and self.fixed_shape is None and interrupted is None:
             why = f" (auto: {self.settle_frames} keyframes among the first {pool})" * (self.identity == "auto")
-            n = len(self.shapes)
+            n = len(self.views)
             warnings.warn(f"{video}: the shape was never fixed: {n} frame{'s' * (n != 1)} with a face, {pool} "
                           f"needed{why}; each frame kept its own shape", stacklevel=2)
 
     def _joint(self) -> np.ndarray:
         """The shape of the pooled frames fitted jointly (``"auto"``: of keyframes far apart in
         pose and expression, :func:`candidefit.fit.person.spread_views`)."""
-        from candidefit.fit.person import PersonView, spread_views
-
         views = self.views
         if self.identity == "auto" and self.settle_frames is not None:
             views = [views[k] for k in sorted(spread_views([f.result for _, f, _ in views], self.settle_frames))]
@@ -474,7 +452,7 @@ class _FrameLoop:
         self.guard.reset()
         if self.smoother is not None:
             self.smoother.reset()
-        self.fixed_shape, self.shapes, self.views = self.given, [], []
+        self.fixed_shape, self.views = self.given, []
         fit = _refit_cold(fit, self.model, self.options, self.fixed_shape, self.fitters)
         self.guard.anchor = fit.faces[0].result
         return fit
@@ -523,8 +501,6 @@ class _TrackWriter:
     files ``track`` asks for (:meth:`commit`)."""
 
     def __init__(self, video: Path, out_dir: Path, stem: str, fps, model: CandideModel, track: TrackOptions) -> None:
-        from candidefit.photo.imaging import VideoOverlayWriter, mesh_edges
-
         self.video, self.stem, self.model, self.track = video, stem, model, track
         self.edges = mesh_edges(model.triangles)
         self.columns = table_columns(model)
@@ -539,18 +515,11 @@ class _TrackWriter:
             self.fset.discard()
             raise
 
-    def open(self) -> None:
-        """Open the overlay video."""
-        if self.writer is not None:
-            self.writer.__enter__()
-
     def write(self, frame: np.ndarray, face: FaceFit | None, animation: np.ndarray | None) -> None:
         """Append a frame with the face's wireframe (of the smoothed actions, if given) to the overlay video."""
         if self.writer is None:
             return
         if face is not None:
-            from candidefit.photo.imaging import draw_overlay
-
             r = face.result
             v = r.mesh.v_hat if animation is None else self.model.deform(r.parameters.s, animation)
             frame = draw_overlay(frame, r.camera.project(v), self.edges, r.mesh.landmarks, r.mesh.projected_landmarks)
@@ -565,16 +534,16 @@ class _TrackWriter:
         """Commit the set of ``loop``'s frames (:meth:`_commit`); interrupted while finishing the
         complete set: the frames are kept as the partial set."""
         try:
-            return self._commit(self.writer, loop, wlist, interrupted)
+            return self._commit(loop, wlist, interrupted)
         except KeyboardInterrupt as exc:  # while finishing the complete set: keep the frames as partial
             if interrupted is not None or self.fset.committed:
                 raise
             self.fset.discard()
-            return self._commit(None, loop, wlist, int(signal_of(exc)))
+            return self._commit(loop, wlist, int(signal_of(exc)))
         finally:
             self.fset.discard()
 
-    def _commit(self, writer, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
+    def _commit(self, loop: _FrameLoop, wlist: list, interrupted: int | None) -> TrackResult:
         """Finish and commit the set: complete (``NAME_track.json``, the table, the verified video), or
         for an interrupted run the separate set ``NAME_track.partial.json`` (table, no video).
         """
@@ -585,8 +554,7 @@ class _TrackWriter:
                              complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
                              timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
                              model_fingerprint=self.model.fingerprint, options=loop.options,
-                             openface_table=loop.openface, openface_columns=loop.openface_columns,
-                             settings=loop.settings())
+                             openface_table=loop.openface, settings=loop.settings())
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
@@ -594,15 +562,13 @@ class _TrackWriter:
             target = FileSet(out_dir, f"{stem}_track.partial.json", owned=_owned_by(stem, _PARTIAL_FILES), marks=_MARKS)
             base = f"{stem}_track.partial"
         else:
-            if writer is not None:
-                writer.close()  # verified: raises if the file reads back short
+            if self.writer is not None:
+                self.writer.close()  # verified: raises if the file reads back short
                 files["video"] = str(out_dir / f"{stem}_overlay.mp4")
             target, base = fset, f"{stem}_track"
         with target:
             self._write_files(target, base, loop, files, warned)
             files["json"] = str(out_dir / target.manifest)
-            from candidefit.util.paths import stored_path
-
             doc = versioned({"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()})
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)

@@ -10,17 +10,20 @@ import hashlib
 import json
 import re
 from contextlib import suppress
+from html import escape
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from candidefit._version import __version__
 from candidefit.errors import InputError
+from candidefit.io.fileset import check_not_input
 from candidefit.model.candide import CandideModel
 from candidefit.view.scene import Scene, ViewFrame
 
-__all__ = ["page_data", "render_page", "write_page", "check_page_target", "sparse_columns", "MESH_COLOR", "DIGITS"]
+__all__ = ["page_data", "render_page", "check_page_target", "sparse_columns", "MESH_COLOR", "DIGITS"]
 
 #: The mesh's line colour on the page (RGB); the browser test looks for it.
 MESH_COLOR = (0, 229, 255)
@@ -110,10 +113,6 @@ def _script_json(obj: Any) -> str:
 def render_page(scene: Scene, model: CandideModel) -> str:
     """The self-contained HTML page of ``scene`` (no network needed to open it), with its own
     digest (:func:`_page_digest`) in its generator tag."""
-    from html import escape
-
-    from candidefit._version import __version__
-
     values = {"TITLE": escape(f"{scene.title} - candidefit view"), "VERSION": escape(__version__),
               "CSS": _asset("viewer.css"), "JS": _asset("viewer.js").replace("</", "<\\/"),
               "DATA": _script_json(page_data(scene, model))}
@@ -141,8 +140,6 @@ def _edited(page: bytes) -> bool:
 def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) -> None:
     """InputError when a page written to ``path`` would replace one of ``inputs`` (parameter name ->
     path) or an existing file that is not an earlier page of candidefit."""
-    from candidefit.io.fileset import check_not_input
-
     check_not_input(path, inputs)
     with suppress(OSError), open(path, "rb") as f:  # none there (a folder, unreadable: the write says why)
         head = f.read(1024)
@@ -153,11 +150,3 @@ def check_page_target(path: str | Path, inputs: dict[str, str | Path | None]) ->
             raise InputError("changed since candidefit wrote it, and the page would replace it: remove it or write "
                              "the page elsewhere", path)
 
-
-def write_page(scene: Scene, model: CandideModel, path: str | Path) -> Path:
-    """Write :func:`render_page` to ``path`` atomically; returns ``path`` (InputError when it cannot,
-    or when a file there is no page: :func:`check_page_target`)."""
-    from candidefit.util.atomic import write_file
-
-    check_page_target(path, {})
-    return write_file(path, render_page(scene, model))

@@ -14,12 +14,16 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
-from candidefit.fit.result import check_same_model
-from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotation_from_euler
+from candidefit.fit.result import FitResult, check_same_model
+from candidefit.fit.uncertainty import typical_ranges, undetermined
+from candidefit.geometry.rotations import R_FRONTAL, rotation_from_euler
+from candidefit.io.tables import read_track_table
 from candidefit.model.candide import CandideModel
 from candidefit.model.frame import R_HEAD
-from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name
+from candidefit.photo.imaging import VIDEO_SUFFIXES, is_video_name, iter_video_frames, read_image
 from candidefit.photo.rows import se_columns
+from candidefit.util.files import read_regular_file
+from candidefit.util.jsonable import parse_json
 from candidefit.util.paths import shown_path
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
@@ -72,8 +76,6 @@ class Scene:
 # --- reading files --------------------------------------------------------------------------------
 
 def _read_text(path: Path, what: str) -> str:
-    from candidefit.util.files import read_regular_file
-
     data = read_regular_file(path, MAX_INPUT_BYTES, what)
     try:
         return data.decode("utf-8-sig")
@@ -114,9 +116,6 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
     ``image`` of ``fit --json``'s output for several photos, shown over ``background`` (default: the
     file's ``image``). InputError for a file that is no candidefit result, a face or image out of
     range (``param``), or a result of another model."""
-    from candidefit.fit.result import FitResult
-    from candidefit.util.jsonable import parse_json
-
     path = Path(path)
     doc = parse_json(_read_text(path, "result"), path, "a candidefit result")
     if isinstance(doc, Mapping):
@@ -138,11 +137,11 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         result = FitResult.from_dict(d, model)
     except InputError as exc:
         raise InputError(f"not a candidefit result: {exc.message}", path) from None
-    pose = None if result.pose is None else result.pose.camera
+    pose = result.pose
     frame = ViewFrame(shape=np.nan_to_num(result.parameters.s), animation=np.nan_to_num(result.parameters.a),
                       projection=np.asarray(result.camera.matrix, dtype=float) if result.finite else None,
-                      rotation=R_FRONTAL if pose is None else np.asarray(pose.R, dtype=float),
-                      pose_deg=None if pose is None else _euler(pose.R),
+                      rotation=R_FRONTAL if pose is None else np.asarray(pose.camera.R, dtype=float),
+                      pose_deg=None if pose is None else (pose.yaw, pose.pitch, pose.roll),
                       e_flip=int(result.diagnostics.e_flip), error_px=_finite(result.diagnostics.reprojection_rmse_px),
                       time_s=None, label=f"face {face % len(faces)}",
                       undetermined=result.parameters.undetermined)
@@ -154,7 +153,11 @@ def read_result(path: str | Path, model: CandideModel, face: int = 0,
         background = _beside(path, str(doc["image"]))
         if background is None:
             notes.append(f"the photo {doc['image']} was not found")
-    return _with_background(Scene(shown_path(path.name), "photo", (frame,), image_size), background, notes, strict)
+    bg = _load_background(background, notes, strict)
+    if bg is not None:
+        notes.extend(_size_notes(bg, image_size, "the fit's image"))
+        image_size = image_size or _pixels(bg)
+    return Scene(shown_path(path.name), "photo", (frame,), image_size, bg, tuple(notes))
 
 
 def _not_finite_note(result: Any) -> str:
@@ -164,12 +167,6 @@ def _not_finite_note(result: Any) -> str:
     units_shown = (f"{bad} of its {units.size} unit values are NaN or infinite, shown as 0 (the mean face), and "
                    if bad else "")
     return f"the result is not finite (a failed fit): {units_shown}no mesh over the photo"
-
-
-def _euler(R: np.ndarray) -> tuple[float, float, float]:
-    """The head angles (:mod:`candidefit.model.frame`) of the model-to-camera rotation ``R``."""
-    yaw, pitch, roll = euler_from_rotation(R @ R_HEAD)
-    return float(yaw), float(pitch), float(roll)
 
 
 def _beside(path: Path, name: str) -> Path | None:
@@ -218,8 +215,6 @@ def _track_frame(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray
 def _undetermined_of_row(row: Mapping[str, Any], model: CandideModel, ranges: np.ndarray) -> tuple[str, ...]:
     """The short ids of the units whose ``_se`` cell exceeds their typical range ``ranges`` (the
     fit's rule, :func:`candidefit.fit.uncertainty.undetermined`); none without ``_se`` columns."""
-    from candidefit.fit.uncertainty import undetermined
-
     se = np.array([row.get(c, np.nan) for c in se_columns(model)], dtype=float)
     ids = tuple(model.shape_unit_ids) + tuple(model.animation_unit_ids)
     return tuple(ids[i] for i in undetermined(se, ranges))
@@ -230,8 +225,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     ``background`` (default the manifest's ``video``; another size than that video's: a note). A
     ``face`` other than 0 is a note (a track has one face). InputError for another format, missing
     columns (a table of another model) or no frame rows."""
-    from candidefit.io.tables import read_track_table
-
     path = Path(path)
     broken: list[int] = []
     rows = read_track_table(path, model, broken)
@@ -263,8 +256,6 @@ def read_track(path: str | Path, model: CandideModel, background: str | Path | N
     if strict and video is not None and bg is not None:  # another background than the track's video
         own = _load_background(video, [], False)
         notes.extend(_size_notes(bg, None if own is None else _pixels(own), "the track's video"))
-    from candidefit.fit.uncertainty import typical_ranges
-
     ranges = typical_ranges(model)  # once per table, not per row
     frames = tuple(_track_frame(r, model, ranges, image_size, k, None if images is None else image_of_row(images, n))
                    for k, (r, n) in enumerate(zip(rows, numbers, strict=True)))
@@ -278,8 +269,6 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
     manifest = path.with_suffix(".json")
     if not manifest.is_file():
         return None, [f"no manifest {manifest.name} beside the table: no video frame shown"]
-    from candidefit.util.jsonable import parse_json
-
     try:
         doc = parse_json(_read_text(manifest, "track manifest"), manifest, "a track manifest")
         video, fp = doc.get("video"), doc.get("model_fingerprint")
@@ -298,8 +287,6 @@ def _track_video(path: Path, model: CandideModel) -> tuple[Path | None, list[str
 def read_background(path: str | Path) -> Background:
     """The photo at ``path`` (or a video's first frame) as a JPEG of at most
     :data:`MAX_BACKGROUND_SIDE` pixels; InputError when it cannot be read or OpenCV is missing."""
-    from candidefit.photo.imaging import iter_video_frames, read_image
-
     path = Path(path)
     video = is_video_name(path)
     if video:
@@ -312,7 +299,7 @@ def read_background(path: str | Path) -> Background:
 
 def _load_background(path: str | Path | None, notes: list[str], strict: bool,
                      read: Callable[[str | Path], Any] = read_background) -> Any:
-    """``read(path)`` (:func:`read_background`); when not ``strict``, None with a note saying why it failed."""
+    """``read(path)``; when not ``strict``, None with a note saying why it failed."""
     if path is None:
         return None
     try:
@@ -336,15 +323,6 @@ def _size_notes(bg: Background, size: tuple[int, int] | None, of: str) -> list[s
         return []
     return [f"the background is {shown[0]}x{shown[1]} pixels, {of} {size[0]}x{size[1]}: the mesh does not line up "
             "with it"]
-
-
-def _with_background(scene: Scene, background: str | Path | None, notes: list[str], strict: bool) -> Scene:
-    bg = _load_background(background, notes, strict)
-    size = scene.image_size
-    if bg is not None:
-        notes.extend(_size_notes(bg, size, "the fit's image"))
-    size = size if size is not None or bg is None else _pixels(bg)
-    return Scene(scene.title, scene.kind, scene.frames, size, bg, tuple(notes))
 
 
 def load_scene(path: str | Path, model: CandideModel, face: int = 0,
