@@ -241,10 +241,9 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, f
     or one row without a face (``error`` "no face found" unless ``no_face_error`` is False)."""
     model = state.model
     if not fit.faces:
-        n = fit.n_detected
-        low = f" scoring at least min_score ({n} below it: try a lower min_score)" if n else ""
         base = unit._base(k0, item=item, frame=frame, time_s=time_s, n_detected=fit.n_detected)
-        return [face_row(model, base, timing=fit.timing, error=f"no face found{low}" if no_face_error else None)]
+        error = f"no face found{fit.no_face_reason()}" if no_face_error else None
+        return [face_row(model, base, timing=fit.timing, error=error)]
     rows = []
     for j, face in enumerate(fit.faces):
         base = unit._base(k0 + j, item=item, frame=frame, time_s=time_s, face=j, n_detected=fit.n_detected)

@@ -16,6 +16,7 @@ from candidefit.cli.common import (
     ModelOpt,
     ProgressBar,
     error_line,
+    flagged,
     interruptible,
     stderr_line,
     stdout_line,
@@ -41,25 +42,14 @@ from candidefit.errors import InputError
 __all__ = ["batch"]
 
 #: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
-_FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
-               ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
-               "a lower min_score)": "a lower --min-score)"}
-
-
-def _flagged(message: str) -> str:
-    """``message`` naming flags where the library names its arguments (:data:`_FLAG_WORDS`)."""
-    for words, flag in _FLAG_WORDS.items():
-        message = message.replace(words, flag)
-    return message
-
-
 @contextmanager
 def _flags_named() -> Iterator[None]:
-    """An InputError of the library names the flags (:func:`_flagged`): ``resume=False`` as ``--restart``."""
+    """An InputError of the library names the flags (:func:`~candidefit.cli.common.flagged`):
+    ``resume=False`` as ``--restart``."""
     try:
         yield
     except InputError as exc:
-        raise InputError(_flagged(exc.message), exc.path, exc.line, exc.param) from None
+        raise InputError(flagged(exc.message), exc.path, exc.line, exc.param) from None
 
 
 def _rate(faces_per_s: float) -> str:
@@ -133,7 +123,7 @@ def _report(s, json_out: bool) -> None:
     """The failures of a run (one line each, at most those the summary lists), then its summary
     (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
     for line in s.failed:
-        error_line(_flagged(line))  # the rows keep the library's words
+        error_line(flagged(line))  # the rows keep the library's words
     if s.failures > len(s.failed):
         error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
     if json_out:

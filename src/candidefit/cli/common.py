@@ -14,7 +14,7 @@ import typer
 
 from candidefit.util.paths import output_folder, shown_path
 
-__all__ = ["ModelOpt", "ModelPathOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message",
+__all__ = ["ModelOpt", "ModelPathOpt", "JsonOpt", "print_json", "json_printed", "flag_names", "cli_message", "flagged",
            "error_line", "warning_line", "stderr_line", "stdout_line", "ProgressBar", "HelpCommand", "HelpGroup",
            "SCHEMES", "output_folder", "output_kept_only_if_written", "note_cold_kernels", "interruptible",
            "printable"]
@@ -99,6 +99,23 @@ def cli_message(exc) -> str:
     flag = flags.get(getattr(exc, "param", None) or "")
     text = re.sub(r"\b[a-z]+_\w+ \((candidefit \w+)\)", r"\1", str(exc.named(flag) if flag else exc))
     return re.sub(r"\bgive (\w+)='([^']*)'", lambda m: f"give {flags[m[1]]} {m[2]}" if m[1] in flags else m[0], text)
+
+
+#: Library words a message names an argument with, and the flag that sets it (:func:`flagged`).
+FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
+              ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
+              "a lower min_score)": "a lower --min-score)"}
+
+
+def flagged(message: str) -> str:
+    """``message`` naming flags where the library names its arguments (:data:`FLAG_WORDS`).
+
+    >>> flagged("no face found scoring at least min_score (2 below it: try a lower min_score)")
+    'no face found scoring at least --min-score (2 below it: try a lower --min-score)'
+    """
+    for words, flag in FLAG_WORDS.items():
+        message = message.replace(words, flag)
+    return message
 
 
 def print_json(obj) -> None:

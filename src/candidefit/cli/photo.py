@@ -25,6 +25,7 @@ from candidefit.cli.common import (
     console,
     env_shared,
     error_line,
+    flagged,
     interruptible,
     note_cold_kernels,
     output_kept_only_if_written,
@@ -58,22 +59,6 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
-
-#: A photo whose shorter side is below this holds no face a detector finds (the smallest dlib finds,
-#: upsampled twice, is about 20 px; MediaPipe's likewise).
-SMALLEST_FACE_PX = 20
-
-
-def _no_face_why(res, hint: str) -> str:
-    """What follows "no face found": the faces below --min-score and a lower one to try, the photo
-    too small for any face, or ``hint`` (the detector settings not tried)."""
-    if res.n_detected:
-        return f" scoring at least --min-score ({res.n_detected} below it: try a lower --min-score)"
-    w, h = res.image_size
-    if min(w, h) < SMALLEST_FACE_PX:
-        return f" (the photo is {w}x{h} px: too small for the smallest face a detector finds, {SMALLEST_FACE_PX} px)"
-    return hint
-
 
 def _check_faces(source, faces) -> None:
     """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
@@ -320,7 +305,7 @@ class _PhotoJob(_Tally):
             for w in res.warnings:  # of reading the photo (a transparent one), naming it
                 warning_line(w)
             if not res.faces:
-                raise InputError(f"no face found{_no_face_why(res, self.no_face_hint)}", inputs[k])
+                raise InputError(flagged(f"no face found{res.no_face_reason() or self.no_face_hint}"), inputs[k])
             _check_faces(sources[k], res.faces)
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:

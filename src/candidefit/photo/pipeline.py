@@ -65,6 +65,11 @@ class FaceFit:
         return d
 
 
+#: A photo whose shorter side is below this holds no face a detector finds (the smallest dlib finds,
+#: upsampled twice, is about 20 px; MediaPipe's likewise).
+SMALLEST_FACE_PX = 20
+
+
 @dataclass(frozen=True, eq=False)
 class ImageFit:
     """The faces fitted in one image: the image file (None for an array), the BGR image (None
@@ -79,6 +84,21 @@ class ImageFit:
     n_detected: int | None
     timing: dict
     warnings: tuple[str, ...] = ()
+
+    def no_face_reason(self) -> str:
+        """Why no face was found, as it follows "no face found": the faces below ``min_score``, a
+        photo too small for any face (:data:`SMALLEST_FACE_PX`), or "" (nothing to say).
+
+        >>> ImageFit(None, None, (12, 9), (), 0, {}).no_face_reason()
+        ' (the photo is 12x9 px: too small for the smallest face a detector finds, 20 px)'
+        """
+        if self.n_detected:
+            return f" scoring at least min_score ({self.n_detected} below it: try a lower min_score)"
+        w, h = self.image_size
+        if min(w, h) < SMALLEST_FACE_PX:
+            return (f" (the photo is {w}x{h} px: too small for the smallest face a detector finds, "
+                    f"{SMALLEST_FACE_PX} px)")
+        return ""
 
     def to_dict(self) -> dict[str, Any]:
         """The per-image JSON object: ``image``, ``image_size``, ``n_detected``, ``faces``, ``timing``
