@@ -14,7 +14,7 @@ import scipy.optimize
 
 from candidefit.errors import FitError, InputError
 from candidefit.geometry.cameras import PinholeCamera, WeakPerspectiveCamera, decompose_projective
-from candidefit.geometry.cameras.base import _focal_range, _frozen_array, _positive
+from candidefit.geometry.cameras.base import _focal_in_range, _focal_range, _frozen_array, _positive
 from candidefit.geometry.cameras.pinhole import projection_jacobian
 from candidefit.geometry.kernels import dlt_denormalised, dlt_null_vector, dlt_system
 from candidefit.geometry.rotations import axis_angle_from_matrix, skew
@@ -59,23 +59,22 @@ def _correspondences(X: Any, x: Any, weights: Any, min_points: int, what: str):
     return X, x, w
 
 
-def _check_spread(X: np.ndarray, w: np.ndarray | None, what: str, dims: int) -> None:
-    """Raise InputError when the (weighted; ``w`` None: unweighted) points are all equal,
-    collinear or (3D) coplanar."""
-    if w is None:
-        Y = X - X.mean(axis=0)
-    else:
-        used = w > 0
-        X = X[used]
-        Y = (X - np.average(X, axis=0, weights=w[used])) * np.sqrt(w[used])[:, None]
-    s = np.linalg.svd(Y, compute_uv=False)
-    kind = "3D points" if dims == 3 else "image points"
-    if s[0] <= 1e-12 * max(1.0, np.abs(X).max()):
-        raise InputError(f"{what}: all {kind} coincide")
-    if s[1] < _COPLANAR_TOL * s[0]:
-        raise InputError(f"{what}: the {kind} are collinear (degenerate configuration)")
-    if dims == 3 and s[2] < _COPLANAR_TOL * s[0]:
-        raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
+def _check_spread(X: np.ndarray, x: np.ndarray, w: np.ndarray | None, what: str) -> None:
+    """Raise InputError when the (weighted; ``w`` None: unweighted) 3D points ``X`` are all equal,
+    collinear or coplanar, or the image points ``x`` all equal or collinear."""
+    used = slice(None) if w is None else w > 0
+    for Y, kind in ((X[used], "3D points"), (x[used], "image points")):
+        if w is None:
+            C = Y - Y.mean(axis=0)
+        else:
+            C = (Y - np.average(Y, axis=0, weights=w[used])) * np.sqrt(w[used])[:, None]
+        s = np.linalg.svd(C, compute_uv=False)
+        if s[0] <= 1e-12 * max(1.0, np.abs(Y).max()):
+            raise InputError(f"{what}: all {kind} coincide")
+        if s[1] < _COPLANAR_TOL * s[0]:
+            raise InputError(f"{what}: the {kind} are collinear (degenerate configuration)")
+        if Y.shape[1] == 3 and s[2] < _COPLANAR_TOL * s[0]:
+            raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
 
 
 def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
@@ -97,8 +96,7 @@ def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool 
     what = "projective DLT"
     if validate:
         X, x, w = _correspondences(X, x, weights, 6, what)
-        _check_spread(X, w, what, 3)
-        _check_spread(x, w, what, 2)
+        _check_spread(X, x, w, what)
         used = w > 0
         X, x, w = X[used], x[used], w[used]
     else:
@@ -154,8 +152,7 @@ def estimate_weak_perspective(X: Any, x: Any, weights: Any = None) -> WeakPerspe
     """
     what = "weak-perspective estimate"
     X, x, w = _correspondences(X, x, weights, 4, what)
-    _check_spread(X, w, what, 3)
-    _check_spread(x, w, what, 2)
+    _check_spread(X, x, w, what)
     R, s, t = weak_perspective_affine(X, x, w)
     return WeakPerspectiveCamera(axis_angle_from_matrix(R), s, t)
 
@@ -176,11 +173,8 @@ def _refine(cam, X, x, w, loss: str = "linear", f_scale: float = 1.0):
     p0 = cam.params
     lower, upper = cam.bounds()
     lower = np.where(lower == 0, 1e-6 * p0, lower)
-    lo_in, hi_in = lower.copy(), upper.copy()
-    fin_lo, fin_hi = np.isfinite(lower), np.isfinite(upper)
-    lo_in[fin_lo] += 1e-9 * np.abs(lower[fin_lo])
-    hi_in[fin_hi] -= 1e-9 * np.abs(upper[fin_hi])
-    p0 = np.minimum(np.maximum(p0, lo_in), hi_in)
+    margin = [1e-9 * np.abs(np.where(np.isfinite(b), b, 0.0)) for b in (lower, upper)]
+    p0 = np.minimum(np.maximum(p0, lower + margin[0]), upper - margin[1])
     res = scipy.optimize.least_squares(fun, p0, jac=jac, bounds=(lower, upper), method="trf",
                                        loss=loss, f_scale=f_scale, x_scale="jac", ftol=1e-14,
                                        xtol=1e-14, gtol=1e-14, max_nfev=200)
@@ -234,13 +228,6 @@ class _PinholePose:
         return np.concatenate(cols, axis=2).reshape(2 * len(self.Y), -1)
 
 
-def _focal_in_range(focal_range: tuple[float, float] | None, f: float) -> float:
-    """An estimated focal length ``f`` clipped to ``focal_range`` (unchanged without one)."""
-    if focal_range is not None:
-        return min(max(f, focal_range[0]), focal_range[1])
-    return f
-
-
 def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.ndarray, c: np.ndarray,
                     estimate_focal: bool, focal_range: tuple[float, float] | None
                     ) -> tuple[PinholeCamera | None, float]:
@@ -259,7 +246,7 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
     for _step in range(_LM_MAX_STEPS):
         H, g = J.T @ J, J.T @ s.r
         # a focal length at a bound of its range that the gradient pushes outwards stays there
-        free = 6 if est_f and _focal_in_range(focal_range, s.f - g[6]) == s.f else len(g)
+        free = 6 if est_f and _focal_in_range(s.f - g[6], focal_range) == s.f else len(g)
         d = np.zeros(len(g))
         try:
             d[:free] = -np.linalg.solve(H[:free, :free] + np.diag(mu * np.diag(H)[:free] + 1e-300), g[:free])
@@ -268,7 +255,7 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
         pred = -float(g @ d) - 0.5 * float(d @ H @ d)  # the model's decrease by the free step
         f = s.f
         if est_f:  # the step clipped to the focal range
-            f = _focal_in_range(focal_range, f + float(d[6]))
+            f = _focal_in_range(f + float(d[6]), focal_range)
         new = None
         if f > 0 and np.all(np.isfinite(d)):
             new = _PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
@@ -311,8 +298,7 @@ def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | Non
         f_weak = math.sqrt(focal_range[0] * focal_range[1])
     if f_weak is not None:
         if dlt_error is not None:  # else the DLT checked the points' spread already
-            _check_spread(X, w, "weak-perspective estimate", 3)
-            _check_spread(x, w, "weak-perspective estimate", 2)
+            _check_spread(X, x, w, "weak-perspective estimate")
         R_weak, s_weak, t_weak = weak_perspective_affine(X, x, w)
         t_xy = (t_weak - c) / s_weak
         starts.append((R_weak, np.array([t_xy[0], t_xy[1], f_weak / s_weak]), f_weak))
@@ -362,7 +348,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         raise dlt_error or InputError(f"{what}: no usable starting point")
     if loss == "linear":  # the starts by their cost; the first whose refinement has all points in front wins
         sw = np.sqrt(w)[:, None]
-        states = [_PinholePose(R0, t0, _focal_in_range(focal_range, f), X, x, sw, c) for R0, t0, f in starts]
+        states = [_PinholePose(R0, t0, _focal_in_range(f, focal_range), X, x, sw, c) for R0, t0, f in starts]
         for i in np.argsort([s0.cost for s0 in states], kind="stable"):
             cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):

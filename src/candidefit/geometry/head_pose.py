@@ -147,8 +147,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     what = "head pose"
     if len(X) < 4:
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
-    _check_spread(X, None, what, 3)
-    _check_spread(x, None, what, 2)
+    _check_spread(X, x, None, what)
     M, Xm, xm = _affine_camera(X, x)
     Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
     R, s = Rs[0], float(sv[0].mean())

@@ -126,6 +126,11 @@ def _focal_range(value: Any) -> tuple[float, float] | None:
     return lo, hi
 
 
+def _focal_in_range(f: float, focal_range: tuple[float, float] | None) -> float:
+    """An estimated focal length ``f`` clipped to ``focal_range`` (unchanged without one)."""
+    return f if focal_range is None else min(max(f, focal_range[0]), focal_range[1])
+
+
 def _image_centre(image_size: Any) -> tuple[float, float]:
     """Centre ``((w-1)/2, (h-1)/2)`` of a ``(width, height)`` image (pixel-centre coordinates)."""
     try:
@@ -180,9 +185,6 @@ class _CameraBase:
             raise InputError(f"{type(self).__name__} parameters contain NaN or infinite values")
         return p
 
-    def _step_error(self, what: str) -> InputError:
-        return InputError(f"the {type(self).__name__} step delta leaves the valid parameters: {what}", param="delta")
-
     def _unchecked(self, **fields) -> Self:
         """A camera of this class with ``fields`` as given, without ``__post_init__`` (the caller
         guarantees valid, read-only values)."""
@@ -192,7 +194,8 @@ class _CameraBase:
 class _Rotated(_CameraBase):
     """The rotation ``R`` of a camera with an axis-angle ``rvec``, and its Jacobian, cached."""
 
-    rvec: np.ndarray  # declared by the dataclasses that use this mixin
+    rvec: np.ndarray  # rvec and t: declared by the dataclasses that use this mixin
+    t: np.ndarray
 
     @cached_property
     def R(self) -> np.ndarray:
@@ -202,6 +205,17 @@ class _Rotated(_CameraBase):
     @cached_property
     def _R_jac(self) -> np.ndarray:
         return _readonly(rotation_matrix_jacobian(self.rvec))
+
+    def _stepped_pose(self, d: np.ndarray, t_steps: slice, **positive: float) -> Self:
+        """This camera with ``rvec + d[:3]``, ``t + d[t_steps]`` and the one field of ``positive``;
+        InputError (``param="delta"``) if that field is not positive or a parameter not finite."""
+        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[t_steps])
+        [(name, v)] = positive.items()
+        if not (v > 0 and math.isfinite(v) and np.isfinite(rvec).all() and np.isfinite(t).all()):
+            raise InputError(f"the {type(self).__name__} step delta leaves the valid parameters: the "
+                             f"{name.replace('_', ' ')} must stay positive and every parameter finite", param="delta")
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        return self._unchecked(**fields | positive | {"rvec": rvec, "t": t})
 
     def _in_chart(self, rvec: np.ndarray) -> Self:
         """This camera holding ``rvec`` exactly as given (not normalised): ``with_params`` serves

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
@@ -10,13 +9,13 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras.base import (
+    _focal_in_range,
     _focal_range,
     _frozen_array,
     _image_centre,
     _points,
     _pose_entries,
     _positive,
-    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
@@ -153,16 +152,9 @@ class PinholeCamera(_Rotated):
             If the focal length would not be positive or a parameter not finite (``param="delta"``).
         """
         d = self._delta(delta)
-        f = self.focal_length
-        if self.estimate_focal:
-            f += float(d[6])
-            if self.focal_range is not None:
-                f = min(max(f, self.focal_range[0]), self.focal_range[1])
-        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[3:6])
-        if not (f > 0 and math.isfinite(f) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise self._step_error("the focal length must stay positive and every parameter finite")
-        return self._unchecked(rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,
-                               estimate_focal=self.estimate_focal, focal_range=self.focal_range)
+        f = _focal_in_range(self.focal_length + float(d[6]), self.focal_range) if self.estimate_focal \
+            else self.focal_length
+        return self._stepped_pose(d, slice(3, 6), focal_length=f)
 
     def depth(self, X: Any) -> np.ndarray:
         """Camera z of the points (..., N); positive means in front of the camera."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
@@ -13,7 +12,6 @@ from candidefit.geometry.cameras.base import (
     _points,
     _pose_entries,
     _positive,
-    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
@@ -92,11 +90,7 @@ class WeakPerspectiveCamera(_Rotated):
             If the scale would not be positive or a parameter not finite (``param="delta"``).
         """
         d = self._delta(delta)
-        s = self.scale + float(d[3])
-        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[4:6])
-        if not (s > 0 and math.isfinite(s) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise self._step_error("the scale must stay positive and every parameter finite")
-        return self._unchecked(rvec=rvec, scale=s, t=t)
+        return self._stepped_pose(d, slice(4, 6), scale=self.scale + float(d[3]))
 
     def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray:
         """``diag(1, 1, 1, r, r, r)``: steps of the scale and translation in units of the image points'
