@@ -123,14 +123,21 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
+def affine_camera(X: np.ndarray, x: np.ndarray, w: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (weighted) least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2) of checked
+    points: ``M`` (2, 3), ``X̄``, ``x̄``."""
+    Xm, xm = np.average(X, axis=0, weights=w), np.average(x, axis=0, weights=w)
+    sw = np.ones((len(X), 1)) if w is None else np.sqrt(w)[:, None]
+    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
+    return At.T, Xm, xm
+
+
 def weak_perspective_affine(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """``(R, scale, t)`` of the closed-form weak-perspective camera of
     :func:`estimate_weak_perspective` for checked points with weights ``w``."""
-    Xm = np.average(X, axis=0, weights=w)
-    xm = np.average(x, axis=0, weights=w)
-    sw = np.sqrt(w)[:, None]
-    At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
-    R, sv = _rotations_of_rows(At.T)
+    M, Xm, xm = affine_camera(X, x, w)
+    R, sv = _rotations_of_rows(M)
     s = float(sv.mean())
     return R, s, xm - s * R[:2] @ Xm
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread, _rotations_of_rows
+from candidefit.geometry.estimation import _check_spread, _rotations_of_rows, affine_camera
 from candidefit.geometry.rotations import euler_from_rotation, skew
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
@@ -91,13 +91,6 @@ def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray
     return ang[0], J, dk
 
 
-def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2): ``M`` (2, 3), ``X̄``, ``x̄``."""
-    Xm, xm = X.mean(axis=0), x.mean(axis=0)
-    Xc = X - Xm
-    return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
-
-
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
     """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
     r = (s * X @ Rs[0][:2].T + t - x).ravel()
@@ -148,7 +141,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     if len(X) < 4:
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
     _check_spread(X, x, None, what)
-    M, Xm, xm = _affine_camera(X, x)
+    M, Xm, xm = affine_camera(X, x)
     Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
     R, s = Rs[0], float(sv[0].mean())
     aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
