@@ -229,15 +229,14 @@ def track_animation(model: CandideModel, rows: Sequence[Mapping[str, Any]],
     Raises InputError: no rows, no frame with a face, or rows lacking a column (naming ``rows``)."""
     if not rows:
         raise InputError("the track has no frames", param="rows")
-    anim_cols = [f"animation:{n}" for n in model.animation_unit_names]
-    shape_cols = [f"shape:{n}" for n in model.shape_unit_names]
+    columns = ["time_s", *(f"animation:{n}" for n in model.animation_unit_names),
+               "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", *(f"shape:{n}" for n in model.shape_unit_names)]
     try:
-        times = np.array([_cell(r["time_s"]) for r in rows])
-        weights = np.array([[_cell(r[c]) for c in anim_cols] for r in rows])
-        pose = np.array([[_cell(r[c]) for c in ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz")] for r in rows])
-        shapes = np.array([[_cell(r[c]) for c in shape_cols] for r in rows])
+        table = np.array([[_cell(r[c]) for c in columns] for r in rows])
     except KeyError as exc:
         raise InputError(f"the track rows lack the column {exc.args[0]!r}", param="rows") from None
+    times, weights, pose, shapes = np.split(table, np.cumsum([1, model.n_animation_units, 6]), axis=1)
+    times = times[:, 0]
     if not np.any(np.all(np.isfinite(weights), axis=1)):
         raise InputError("no frame of the track has a face", param="rows")
     if shape is None:

@@ -18,7 +18,8 @@ from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _numb
 
 __all__ = ["read_landmarks", "write_pts", "format_pts", "inter_ocular_distance"]
 
-def _read_pts(text: str, path: Path) -> np.ndarray:
+def _read_pts(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    """The points of a ``.pts`` file, and per point the line a count mismatch names (``n_points:``)."""
     lines = _lines(text)
     last = max(ln for ln, s in lines if s)  # the file is not blank (checked by _read_text)
     i, declared, decl_line = _pts_header(lines, path, last)
@@ -30,7 +31,7 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
     for ln, s in lines[i:]:
         if s and not s.startswith("#"):
             raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
-    return np.array(rows, dtype=np.float64).reshape(-1, 2)
+    return np.array(rows, dtype=np.float64).reshape(-1, 2), [decl_line] * len(rows)
 
 
 def _pts_header(lines: list, path: Path, last: int) -> tuple[int, int, int]:
@@ -295,9 +296,6 @@ def _object_index(item: dict, k: int, path: Path, line: int) -> int | None:
     return j
 
 
-_READERS = (".pts", ".csv", ".json")
-
-
 def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     r"""Read 2D landmarks (n, 2) in file (or index) order from a ``.pts`` (iBUG), ``.csv``
     (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with an
@@ -318,16 +316,10 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
         whole_number(n_points, "n_points")
     path = check_regular_file(Path(path), None, "landmark")  # a folder or a missing file before its suffix
     ext = path.suffix.lower()
-    if ext not in _READERS:
+    readers = {".pts": _read_pts, ".csv": _read_csv, ".json": _read_json}
+    if ext not in readers:
         raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
-    text = _read_text(path, "landmark")
-    if ext == ".pts":
-        pts = _read_pts(text, path)
-        if n_points is not None and pts.shape[0] != n_points:
-            ln = next((i for i, s in _lines(text) if s.lower().startswith("n_points")), None)
-            raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path, ln)
-        return pts
-    pts, lns = _read_csv(text, path) if ext == ".csv" else _read_json(text, path)
+    pts, lns = readers[ext](_read_text(path, "landmark"), path)
     if n_points is not None and pts.shape[0] != n_points:
         raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path,
                          lns[n_points] if pts.shape[0] > n_points else max(lns))

@@ -226,10 +226,7 @@ def write_table_files(rows: Sequence[dict], columns: Sequence[str], csv_path: Pa
 def write_table(rows: Sequence[dict], columns: Sequence[str], path: str | Path) -> list[Path]:
     """Write the per-frame table as CSV at ``path`` (and Parquet beside it when pyarrow imports), each
     atomically; the files written."""
-    path = write_file(path, csv_text(rows, columns))
-    written = [path]
-    if not have_pyarrow():
-        return written
-    pq_path = path.with_suffix(".parquet")
-    written.append(write_file(pq_path, parquet_bytes(rows, columns)))
+    written = [write_file(path, csv_text(rows, columns))]
+    if have_pyarrow():
+        written.append(write_file(written[0].with_suffix(".parquet"), parquet_bytes(rows, columns)))
     return written
