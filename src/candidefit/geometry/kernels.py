@@ -47,6 +47,7 @@ def interruptible(kernel):
     return call
 
 
+@interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``x = (P[:2]·[X; 1]) / (P[2]·[X; 1])`` (H&Z Eq. 6.11) for points X (N, 3); returns (N, 2)."""
@@ -62,6 +63,7 @@ def project_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     return out
 
 
+@interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def linearize_points(P, X):  # pragma: no cover - compiled (tests/test_kernels.py)
     """Projections x (N, 2) (Eq. 6.11) and both Jacobians in one pass: ``∂x/∂X = (M[:2] − x M[2]) / w``
@@ -117,6 +119,7 @@ def _normaliser(Y, w):  # pragma: no cover - compiled
     return T
 
 
+@interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_system(X, x, w, weighted):  # pragma: no cover - compiled (tests/test_kernels.py)
     """``(A, U, T)``: the homogeneous system ``A p = 0`` (2N, 12) of the normalised DLT (H&Z
@@ -247,6 +250,7 @@ def _inverse_iteration(L, p):  # pragma: no cover - compiled (tests/test_dlt.py)
     return False
 
 
+@interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
     """The unit vector ``p`` minimising ``‖A p‖`` (A (R, 12) of :func:`dlt_system`; the DLT's
@@ -272,6 +276,7 @@ def dlt_null_vector(A, gap):  # pragma: no cover - compiled (tests/test_dlt.py)
     return p, cholesky_factor(D, every, 0.0, -gap * tr, L)
 
 
+@interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt.py)
     """The camera (3, 4) of the normalised DLT's solution ``p`` (12,) (H&Z Algorithm 7.1, last step):
@@ -302,10 +307,3 @@ def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt
             depth += X[i, 0] * P[2, 0] + X[i, 1] * P[2, 1] + X[i, 2] * P[2, 2] + P[2, 3]
         sign = -1.0 if depth < 0 else 1.0
     return P * sign
-
-
-project_points = interruptible(project_points)
-linearize_points = interruptible(linearize_points)
-dlt_system = interruptible(dlt_system)
-dlt_null_vector = interruptible(dlt_null_vector)
-dlt_denormalised = interruptible(dlt_denormalised)

@@ -307,11 +307,6 @@ class GlbContent:
         return v if t is None else v + t
 
 
-def _target_position(target: Any) -> int:
-    """The POSITION accessor of a morph target (pygltflib reads targets back as plain dicts)."""
-    return target["POSITION"] if isinstance(target, Mapping) else target.POSITION
-
-
 def read_glb(source: str | Path | bytes) -> GlbContent:
     """Read back a ``.glb`` of :func:`glb_bytes` (a file or its bytes; its first mesh, node and animation).
 
@@ -344,7 +339,8 @@ def read_glb(source: str | Path | bytes) -> GlbContent:
         extras = dict(mesh.extras or {})
         content: dict[str, Any] = dict(
             base=arr(prim.attributes.POSITION), triangles=arr(prim.indices).reshape(-1, 3),
-            targets=np.array([arr(_target_position(t)) for t in prim.targets]),
+            targets=np.array([arr(t["POSITION"] if isinstance(t, Mapping) else t.POSITION)  # read back: dicts
+                              for t in prim.targets]),
             target_names=list(extras.get("targetNames", [])), unit_names=list(extras.get("unitNames", [])),
             weights=np.asarray(mesh.weights or [0.0] * len(prim.targets), dtype=float),
             rotation=None if node.rotation is None else np.asarray(node.rotation, dtype=float),

@@ -48,7 +48,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 def _unit_id(name: str) -> str:
     """Short identifier of an animation unit: ``AUV0``, ``FAP3`` (else its whole name)."""
-    m = re.match(r"^(AUV)\s*(\d+)\b", name) or re.match(r"^(FAP)\s*(\d+)\b", name)
+    m = re.match(r"^(AUV|FAP)\s*(\d+)\b", name)
     return f"{m.group(1)}{m.group(2)}" if m else name
 
 
