@@ -244,28 +244,23 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
     cost. Returns ``(camera, cost)``, ``(None, inf)`` without a finite start or convergence in
     :data:`_LM_MAX_STEPS` steps.
     """
-    est_f = estimate_focal
-    s = state
-    if not s.ok:
+    if not state.ok:
         return None, math.inf
-    mu = 1e-3
-    J = s.jacobian(sw, est_f)
+    s, mu = state, 1e-3
+    J = s.jacobian(sw, estimate_focal)
     for _step in range(_LM_MAX_STEPS):
         H, g = J.T @ J, J.T @ s.r
         # a focal length at a bound of its range that the gradient pushes outwards stays there
-        free = 6 if est_f and _focal_in_range(s.f - g[6], focal_range) == s.f else len(g)
+        free = 6 if estimate_focal and _focal_in_range(s.f - g[6], focal_range) == s.f else len(g)
         d = np.zeros(len(g))
         try:
             d[:free] = -np.linalg.solve(H[:free, :free] + np.diag(mu * np.diag(H)[:free] + 1e-300), g[:free])
         except np.linalg.LinAlgError:
             break
         pred = -float(g @ d) - 0.5 * float(d @ H @ d)  # the model's decrease by the free step
-        f = s.f
-        if est_f:  # the step clipped to the focal range
-            f = _focal_in_range(f + float(d[6]), focal_range)
-        new = None
-        if f > 0 and np.all(np.isfinite(d)):
-            new = _PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
+        f = _focal_in_range(s.f + float(d[6]), focal_range) if estimate_focal else s.f  # clipped to the range
+        new = (_PinholePose(_increment_rotation(d[:3]) @ s.R, s.t + d[3:6], f, X, x, sw, c)
+               if f > 0 and np.all(np.isfinite(d)) else None)
         tiny = pred <= _LM_PTOL * s.cost
         if tiny and new is not None and new.ok and new.cost <= s.cost * (1 + 4 * _LM_PTOL):
             s = new  # the last Gauss-Newton step, within rounding of the cost: a Newton polish
@@ -275,15 +270,14 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
             s, mu = new, max(mu * 0.1, 1e-12)
             if done:
                 break
-            J = s.jacobian(sw, est_f)
+            J = s.jacobian(sw, estimate_focal)
         elif tiny or mu > 1e16:
             break
         else:
             mu *= 10.0
     else:  # no convergence in _LM_MAX_STEPS steps (e.g. running away to an orthographic limit)
         return None, math.inf
-    cam = PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, est_f, focal_range)
-    return cam, s.cost
+    return PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, estimate_focal, focal_range), s.cost
 
 
 def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | None, c: np.ndarray,
