@@ -153,8 +153,7 @@ def cholesky_factor(H, c, mu, shift, L):  # pragma: no cover - compiled (tests/t
     """Cholesky ``A = LLᵀ`` of the damped, shifted block ``A = H[c, c] + diag(μ·H_cc + shift)``
     (read from H) into the lower triangle of ``L`` (at least (m, m), m = c.size); False when A is
     not positive definite. The package's one Cholesky (the fit's block Gauss–Seidel step and the
-    DLT's inverse iteration). After editing it, clear the cache of the kernels of other files
-    that call it (``__pycache__/*.nbi``): numba's disk cache does not notice.
+    DLT's inverse iteration; after editing it, clear ``__pycache__/*.nbi``: docs/research/code_notes.md).
     """
     m = c.size
     for j in range(m):

@@ -143,14 +143,9 @@ class PinholeCamera(_Rotated):
         return lower, upper
 
     def stepped(self, delta: Any) -> Self:
-        """The camera with parameters ``params + delta`` (the solver's update), an estimated
-        focal length clipped to :attr:`focal_range`.
-
-        Raises
-        ------
-        InputError
-            If the focal length would not be positive or a parameter not finite (``param="delta"``).
-        """
+        """The camera with parameters ``params + delta`` (the solver's update), an estimated focal length
+        clipped to :attr:`focal_range`; InputError (``param="delta"``) if it would not stay positive or
+        a parameter finite."""
         d = self._delta(delta)
         f = _focal_in_range(self.focal_length + float(d[6]), self.focal_range) if self.estimate_focal \
             else self.focal_length

@@ -47,11 +47,7 @@ class WeakPerspectiveCamera(_Rotated):
     @property
     def matrix(self) -> np.ndarray:
         """Affine camera matrix ``[[s R_1, tx], [s R_2, ty], [0, 0, 0, 1]]`` (H&Z Eq. 6.22)."""
-        P = np.zeros((3, 4))
-        P[:2, :3] = self.scale * self.R[:2]
-        P[:2, 3] = self.t
-        P[2, 3] = 1.0
-        return P
+        return np.vstack([np.column_stack([self.scale * self.R[:2], self.t]), [0.0, 0.0, 0.0, 1.0]])
 
     @property
     def n_params(self) -> int:
@@ -82,13 +78,8 @@ class WeakPerspectiveCamera(_Rotated):
         return lower, np.full(6, np.inf)
 
     def stepped(self, delta: Any) -> Self:
-        """The camera with parameters ``params + delta`` (the solver's update).
-
-        Raises
-        ------
-        InputError
-            If the scale would not be positive or a parameter not finite (``param="delta"``).
-        """
+        """The camera with parameters ``params + delta`` (the solver's update); InputError
+        (``param="delta"``) if the scale would not stay positive or a parameter finite."""
         d = self._delta(delta)
         return self._stepped_pose(d, slice(4, 6), scale=self.scale + float(d[3]))
 
