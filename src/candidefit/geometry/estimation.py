@@ -237,15 +237,14 @@ class _PinholePose:
 
 def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.ndarray, c: np.ndarray,
                     estimate_focal: bool, focal_range: tuple[float, float] | None
-                    ) -> tuple[PinholeCamera | None, float]:
+                    ) -> PinholeCamera | None:
     """Minimise ``1/2 sum_i w_i |project(X_i) - x_i|²`` over the pose (and an estimated focal length
     within ``focal_range``) by Levenberg-Marquardt, the rotation updated as ``exp([δ]_x) R``, until the
     predicted decrease is below :data:`_LM_PTOL` or an accepted step's below :data:`_LM_FTOL` of the
-    cost. Returns ``(camera, cost)``, ``(None, inf)`` without a finite start or convergence in
-    :data:`_LM_MAX_STEPS` steps.
+    cost. Returns the camera, None without a finite start or convergence in :data:`_LM_MAX_STEPS` steps.
     """
     if not state.ok:
-        return None, math.inf
+        return None
     s, mu = state, 1e-3
     J = s.jacobian(sw, estimate_focal)
     for _step in range(_LM_MAX_STEPS):
@@ -276,8 +275,8 @@ def _refine_pinhole(state: _PinholePose, X: np.ndarray, x: np.ndarray, sw: np.nd
         else:
             mu *= 10.0
     else:  # no convergence in _LM_MAX_STEPS steps (e.g. running away to an orthographic limit)
-        return None, math.inf
-    return PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, estimate_focal, focal_range), s.cost
+        return None
+    return PinholeCamera(axis_angle_from_matrix(s.R), s.t, s.f, c, estimate_focal, focal_range)
 
 
 def _pinhole_starts(X: np.ndarray, x: np.ndarray, w: np.ndarray, f0: float | None, c: np.ndarray,
@@ -351,7 +350,7 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
         sw = np.sqrt(w)[:, None]
         states = [_PinholePose(R0, t0, _focal_in_range(f, focal_range), X, x, sw, c) for R0, t0, f in starts]
         for i in np.argsort([s0.cost for s0 in states], kind="stable"):
-            cam, _ = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
+            cam = _refine_pinhole(states[i], X, x, sw, c, estimate_focal, focal_range)
             if cam is not None and np.all(cam.depth(X) > 0):
                 return cam
     best, best_cost = None, math.inf  # a degenerate configuration, or a robust loss: every start refined
