@@ -14,6 +14,7 @@ import numpy as np
 from candidefit.errors import InputError, whole_number
 from candidefit.util.atomic import write_file
 from candidefit.util.files import check_regular_file
+from candidefit.util.jsonable import parse_json
 from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _number, _read_text, _show
 
 __all__ = ["read_landmarks", "write_pts", "format_pts", "inter_ocular_distance"]
@@ -218,8 +219,6 @@ def _json_children(text: str, start: int, dec: json.JSONDecoder):
 
 
 def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
-    from candidefit.util.jsonable import parse_json
-
     dec = json.JSONDecoder()
     obj = parse_json(text, path, "a landmark file (a list of [x, y] pairs)")
     line_of = lambda off: text.count("\n", 0, off) + text.count("\r", 0, off) - text.count("\r\n", 0, off) + 1  # noqa: E731

@@ -8,7 +8,9 @@ from pathlib import Path
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.model.wfm import parse_wfm, read_wfm
+from candidefit.util.atomic import write_file
 from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
+from candidefit.util.paths import shared_dir
 
 __all__ = ["find_model", "load_model", "given_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
@@ -23,8 +25,6 @@ def user_model_path() -> Path:
 
 
 def _repo_shared_path() -> Path:
-    from candidefit.util.paths import shared_dir
-
     return shared_dir() / "candide3" / MODEL_FILENAME
 
 
@@ -91,8 +91,6 @@ def given_model(model: CandideModel | None) -> CandideModel:
 def install_model(source: str | Path, dest: str | Path | None = None) -> Path:
     """Validate ``source`` (a ``.wfm``; nothing is written if it is invalid) and copy it atomically
     to ``dest`` (default :func:`user_model_path`); returns where it was installed."""
-    from candidefit.util.atomic import write_file
-
     source = Path(source)
     data = read_regular_file(source, MODEL_MAX_BYTES, "model")
     parse_wfm(data, source)  # validates; raises InputError naming the file and line

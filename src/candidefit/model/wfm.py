@@ -22,6 +22,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
+from candidefit.util.atomic import write_file
 from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
 
 __all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
@@ -361,6 +362,4 @@ def write_wfm(model: CandideModel, path: str | Path) -> Path:
     """Write ``model`` as a ``.wfm`` file, atomically (temporary file, then rename).
 
     Reading the file back gives a model equal to ``model`` (:meth:`CandideModel.equals`)."""
-    from candidefit.util.atomic import write_file
-
     return write_file(Path(path), format_wfm(model))  # a folder or a refused write: InputError naming path
