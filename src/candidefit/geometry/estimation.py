@@ -313,11 +313,8 @@ def estimate_pinhole(X: Any, x: Any, focal_length: float | None, principal_point
     minimising ``sum_i w_i |project(X_i) - x_i|²`` (or a robust ``loss`` of
     :func:`scipy.optimize.least_squares`, ``f_scale`` in pixels).
 
-    Starts: the normalised DLT decomposed, the closed-form weak-perspective camera lifted to
-    depth ``f / s``, and ``initial``. For the squared error they are refined by
-    Levenberg-Marquardt (:func:`_refine_pinhole`) in the order of their cost, the first that
-    converges with all points in front wins; else (a robust loss, or no start converging in
-    front) every start is refined by a bounded trust region and the lowest cost in front wins.
+    Starts: the normalised DLT, the weak-perspective camera and ``initial`` (how they are refined:
+    docs/research/code_notes.md).
 
     Raises
     ------
