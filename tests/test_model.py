@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import candidefit.model as cm
+import candidefit as cm
 import candidefit.model.lookup as lookup
 from candidefit.cli.app import main
 from candidefit.errors import InputError
