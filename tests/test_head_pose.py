@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -14,8 +15,8 @@ from candidefit.errors import InputError
 from candidefit.fit.camera_step import DEPTH_SD, FRONTAL_TILT_DEG, R_HEAD, head_angles
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.schemes import get_scheme
-from candidefit.geometry.head_pose import _yaw_pitch_roll, head_pose
-from candidefit.geometry.rotations import euler_from_rotation, rotation_from_euler
+from candidefit.geometry.head_pose import head_pose
+from candidefit.geometry.rotations import R_FRONTAL, euler_from_rotation, rotation_from_euler, yaw_pitch_roll
 
 #: the AFLW2000-3D rows whose three angles are the data set's own (README of ../shared/aflw2000)
 EXACT_SOURCES = ("gt_mat", "gt_pose_para_via_sharif_csv")
@@ -113,11 +114,17 @@ def test_degenerate_points_are_refused(bad):
         head_pose(X, x, 640.0, (0.0, 0.0))
 
 
-def test_closed_form_angles_are_the_euler_angles():
+def test_euler_angles_are_scipys():
+    """euler_from_rotation (its closed form, SciPy's conversion near gimbal lock) gives SciPy's YXZ
+    angles of ``R_FRONTAL @ R``, also at and next to gimbal lock."""
     R = Rotation.random(200, random_state=4).as_matrix()
-    keep = np.abs(np.stack(euler_from_rotation(R), -1)[:, 1]) < 89.0
-    np.testing.assert_allclose(_yaw_pitch_roll(R[keep]), np.stack(euler_from_rotation(R[keep]), -1),
-                               rtol=0, atol=1e-9)
+    R[:3] = rotation_from_euler([10.0, -20.0, 40.0], [90.0, -89.5, 88.9], [30.0, 5.0, -7.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # SciPy's note on gimbal lock
+        want = Rotation.from_matrix(R_FRONTAL @ R).as_euler("YXZ", degrees=True)
+    got = np.stack(euler_from_rotation(R), -1)
+    np.testing.assert_allclose((got - want + 180.0) % 360.0 - 180.0, 0.0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(yaw_pitch_roll(R[1:]), got[1:], rtol=0, atol=1e-9)  # the closed form off the lock
 
 
 def test_frontal_tilt_is_candide_minus_the_scanned_mean_face(model, shared_dir):

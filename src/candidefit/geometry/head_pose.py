@@ -13,13 +13,12 @@ from scipy.spatial.transform import Rotation
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
 from candidefit.geometry.estimation import _check_spread, _rotations_of_rows, affine_camera
-from candidefit.geometry.rotations import euler_from_rotation, skew
+from candidefit.geometry.rotations import euler_from_rotation, skew, yaw_pitch_roll
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
 
 _EULER_STEP = 1e-6  # radians, the central differences of the Euler angles
 _DEPTH_STEP = 0.02  # relative, the central differences of the angles in the depth scale
-_GIMBAL_DEG = 89.0
 
 
 class HeadPose(NamedTuple):
@@ -33,30 +32,14 @@ class HeadPose(NamedTuple):
     anisotropy: float
 
 
-def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
-    """Yaw, pitch, roll (degrees, (..., 3)) of camera rotations ``R`` (..., 3, 3): the closed form
-    of :func:`candidefit.geometry.rotations.euler_from_rotation` (``R_FRONTAL·R = R_y R_x R_z``)
-    away from gimbal lock (|pitch| < 90°), vectorised."""
-    Rh = R * np.array([1.0, -1.0, -1.0])[:, None]  # R_FRONTAL @ R
-    yaw = np.arctan2(Rh[..., 0, 2], Rh[..., 2, 2])
-    pitch = np.arcsin(np.clip(-Rh[..., 1, 2], -1.0, 1.0))
-    roll = np.arctan2(Rh[..., 1, 0], Rh[..., 1, 1])
-    return np.degrees(np.stack([yaw, pitch, roll], axis=-1))
-
-
 def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Yaw, pitch, roll (degrees) of ``R @ frame``: a body frame given in model coordinates, seen
-    through the model-to-camera rotation ``R`` (the closed form of :func:`_yaw_pitch_roll`, the
-    general conversion near gimbal lock).
+    through the model-to-camera rotation ``R`` (:func:`~candidefit.geometry.rotations.euler_from_rotation`).
 
     >>> frame_angles(np.diag([1.0, -1.0, -1.0]), np.eye(3)) + 0.0  # the camera's frontal view
     array([0., 0., 0.])
     """
-    RH = np.asarray(R, dtype=float) @ frame
-    ang = _yaw_pitch_roll(RH)
-    if abs(ang[1]) > _GIMBAL_DEG:
-        return np.array(euler_from_rotation(RH))
-    return ang
+    return np.array(euler_from_rotation(np.asarray(R, dtype=float) @ frame))
 
 
 def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
@@ -83,12 +66,10 @@ def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray
     scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``), by central differences (one vectorised
     Euler conversion)."""
     RH = Rs[0] @ frame
-    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
+    ang = yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
     diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
     J, dk = diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
-    if abs(ang[0, 1]) > _GIMBAL_DEG:  # the closed form loses roll near ±90° pitch: the general one
-        return frame_angles(Rs[0], frame), J, dk
-    return ang[0], J, dk
+    return frame_angles(Rs[0], frame), J, dk
 
 
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:

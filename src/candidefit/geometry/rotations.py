@@ -20,6 +20,7 @@ __all__ = [
     "axis_angle_from_matrix",
     "rotation_angle",
     "euler_from_rotation",
+    "yaw_pitch_roll",
     "rotation_from_euler",
     "axis_angle_from_euler",
 ]
@@ -29,6 +30,7 @@ R_FRONTAL = np.diag([1.0, -1.0, -1.0])
 R_FRONTAL.setflags(write=False)
 
 _SMALL_ANGLE = 1e-3  # below this |rvec| the Rodrigues coefficients use their Taylor series
+_GIMBAL_DEG = 89.0  # above this |pitch| euler_from_rotation takes SciPy's conversion
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -167,16 +169,27 @@ def rotation_from_euler(yaw: Any, pitch: Any, roll: Any) -> np.ndarray:
     return (R_FRONTAL @ Rh).reshape(y.shape + (3, 3))
 
 
+def yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
+    """Yaw, pitch, roll (degrees, (..., 3)) of rotations ``R`` (..., 3, 3), vectorised: the closed form
+    of ``R_FRONTAL·R = R_y R_x R_z``, exact away from gimbal lock (|pitch| < 90°; no check of ``R``)."""
+    Rh = R * np.array([1.0, -1.0, -1.0])[:, None]  # R_FRONTAL @ R
+    yaw = np.arctan2(Rh[..., 0, 2], Rh[..., 2, 2])
+    pitch = np.arcsin(np.clip(-Rh[..., 1, 2], -1.0, 1.0))
+    roll = np.arctan2(Rh[..., 1, 0], Rh[..., 1, 1])
+    return np.degrees(np.stack([yaw, pitch, roll], axis=-1)) + 0.0  # no -0.0
+
+
 def euler_from_rotation(R: Any) -> tuple:
     """Head pose ``(yaw, pitch, roll)`` in degrees (floats, or arrays for a batch) of model-to-camera
     rotations (inverse of :func:`rotation_from_euler`): yaw and roll in (-180, 180], pitch in
     [-90, 90] (at ±90, gimbal lock, roll is 0)."""
     R = _check_rotation(R)
-    Rh = R_FRONTAL @ R  # R_FRONTAL is its own inverse
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # gimbal lock: roll set to 0, documented
-        ang = Rotation.from_matrix(np.array(Rh.reshape(-1, 3, 3))).as_euler("YXZ", degrees=True)
-    ang = ang.reshape(R.shape[:-2] + (3,))
+    ang = yaw_pitch_roll(R)
+    locked = np.abs(ang[..., 1]) > _GIMBAL_DEG  # the closed form loses roll there: SciPy's conversion
+    if np.any(locked):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # gimbal lock: roll set to 0, documented
+            ang[locked] = Rotation.from_matrix(np.array(R_FRONTAL @ R[locked])).as_euler("YXZ", degrees=True)
     if ang.ndim == 1:
         return float(ang[0]), float(ang[1]), float(ang[2])
     return ang[..., 0], ang[..., 1], ang[..., 2]
