@@ -21,7 +21,6 @@ MODEL_MAX_BYTES = 16 * MiB
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"),
           (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
-_CHUNK = 1 << 20
 
 
 def file_kind(mode: int) -> str:
@@ -83,22 +82,15 @@ def read_regular_file(path: str | Path, max_bytes: int | None, what: str, empty:
     except OSError as exc:
         raise _os_error(exc, path, what) from None
     try:
-        _check_stat(os.fstat(fd), path, max_bytes, what)
-        chunks, total = [], 0
-        while max_bytes is None or total <= max_bytes:
-            chunk = os.read(fd, _CHUNK if max_bytes is None else min(_CHUNK, max_bytes + 1 - total))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
+        with open(fd, "rb") as f:  # closes fd
+            _check_stat(os.fstat(fd), path, max_bytes, what)
+            data = f.read(-1 if max_bytes is None else max_bytes + 1)
     except OSError as exc:
         raise _os_error(exc, path, what) from None
-    finally:
-        os.close(fd)
-    if max_bytes is not None and total > max_bytes:
+    if max_bytes is not None and len(data) > max_bytes:
         raise InputError(f"{what} file too large: it grew past the limit of {_size_text(max_bytes)} "
                          "while being read", path)
-    return b"".join(chunks)
+    return data
 
 
 #: Largest image (width x height) read by default (``--max-pixels``); larger ones are refused
