@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = ["similarity_align"]
 
@@ -15,13 +16,8 @@ def similarity_align(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     >>> np.allclose(similarity_align(X, 2.0 * X + 1.0), 2.0 * X + 1.0)
     True
     """
-    mx, my = X.mean(axis=0), Y.mean(axis=0)
-    Xc, Yc = X - mx, Y - my
-    U, D, Vt = np.linalg.svd(Yc.T @ Xc / len(X))
-    S = np.ones(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[-1] = -1.0
-    R = (U * S) @ Vt
-    var_x = np.mean(np.sum(Xc * Xc, axis=1))
-    s = float(np.sum(D * S) / var_x) if var_x > 0 else 1.0
-    return s * Xc @ R.T + my
+    Xc, my = X - X.mean(axis=0), Y.mean(axis=0)
+    XR = Rotation.align_vectors(Y - my, Xc)[0].apply(Xc)  # the rotation minimising Σ|y − R x|² (Kabsch)
+    var_x = float(np.sum(Xc * Xc))
+    s = float(np.sum((Y - my) * XR) / var_x) if var_x > 0 else 1.0
+    return s * XR + my
