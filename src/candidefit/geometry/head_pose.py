@@ -60,16 +60,13 @@ _STEPS = np.eye(3) + skew(np.vstack([_EULER_STEP * np.eye(3), -_EULER_STEP * np.
 _DEPTH_SCALES = np.array([[[1.0, 1.0, 1.0]], [[1.0, 1.0, 1.0 + _DEPTH_STEP]], [[1.0, 1.0, 1.0 - _DEPTH_STEP]]])
 
 
-def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`frame_angles` (3,) of ``Rs[0]``, ``d (yaw, pitch, roll) / d δ`` (3, 3) at
-    ``exp([δ]_x) Rs[0]`` (degrees per radian) and ``d (yaw, pitch, roll) / d k`` (3,) of the depth
-    scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``), by central differences (one vectorised
-    Euler conversion)."""
-    RH = Rs[0] @ frame
-    ang = yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
-    diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
-    J, dk = diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
-    return frame_angles(Rs[0], frame), J, dk
+def _angle_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d (yaw, pitch, roll) / d δ`` (3, 3) of ``exp([δ]_x) Rs[0] @ frame`` (degrees per radian) and
+    ``d (yaw, pitch, roll) / d k`` (3,) of the depth scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``),
+    by central differences (one vectorised Euler conversion)."""
+    ang = yaw_pitch_roll(np.concatenate([_STEPS @ (Rs[0] @ frame), Rs[1:] @ frame]))  # (8, 3)
+    diff = (np.concatenate([ang[:3] - ang[3:6], ang[6:7] - ang[7:8]]) + 180.0) % 360.0 - 180.0  # (4, 3)
+    return diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
 
 
 def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
@@ -77,9 +74,9 @@ def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -
     r = (s * X @ Rs[0][:2].T + t - x).ravel()
     J = _jacobian(Rs[0], s, X)
     cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
-    angles, A, dk = _angles_and_jacobians(Rs, frame)
+    A, dk = _angle_jacobians(Rs, frame)
     var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
-    return angles, np.sqrt(var)
+    return frame_angles(Rs[0], frame), np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
