@@ -36,7 +36,7 @@ def test_exact_orthographic_view_gives_the_pose_exactly():
     x = 500.0 * X @ R[:2].T + [320.0, 240.0]
     pose = head_pose(X, x, 640.0, (319.5, 239.5), frame=R_HEAD, se_floor_deg=2.0)
     np.testing.assert_allclose(pose.camera.R, R, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(pose.angles, head_angles(R), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(head_angles(pose.camera.R), head_angles(R), rtol=0, atol=1e-9)
     # the pinhole camera puts the model's origin at depth f / s, where the view shows it
     assert pose.camera.t[2] == pytest.approx(640.0 / 500.0)
     np.testing.assert_allclose(pose.camera.project(np.zeros((1, 3))), [[320.0, 240.0]], rtol=0, atol=1e-9)

@@ -22,12 +22,11 @@ _DEPTH_STEP = 0.02  # relative, the central differences of the angles in the dep
 
 
 class HeadPose(NamedTuple):
-    """A pose: its pinhole camera (model to camera), the yaw/pitch/roll (degrees) of ``camera.R @
-    frame``, their standard errors (degrees) and the anisotropy ``σ₁/σ₂`` of the affine camera the
-    pose rounds (1: a rigid turn explains the points)."""
+    """A pose: its pinhole camera (model to camera), the standard errors (degrees) of the yaw/pitch/roll
+    of ``camera.R @ frame`` (:func:`frame_angles`) and the anisotropy ``σ₁/σ₂`` of the affine camera
+    the pose rounds (1: a rigid turn explains the points)."""
 
     camera: PinholeCamera
-    angles: np.ndarray
     standard_errors: np.ndarray
     anisotropy: float
 
@@ -69,14 +68,14 @@ def _angle_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.
     return diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
 
 
-def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
-    """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
+def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> np.ndarray:
+    """The standard errors of the angles of ``Rs[0] @ frame`` (:func:`head_pose`)."""
     r = (s * X @ Rs[0][:2].T + t - x).ravel()
     J = _jacobian(Rs[0], s, X)
     cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
     A, dk = _angle_jacobians(Rs, frame)
     var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
-    return frame_angles(Rs[0], frame), np.sqrt(var)
+    return np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
@@ -92,7 +91,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
         Pixels, to lift the pose to a pinhole camera at depth ``focal_length / s``.
     principal_point : (float, float)
     frame : ndarray (3, 3), optional
-        The body frame whose angles are reported, in model coordinates (default: the model's).
+        The body frame whose angles' standard errors are given, in model coordinates (default: the model's).
     se_factor, se_floor_deg, depth_sd : float
         The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
         ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
@@ -110,7 +109,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
 
     >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
     >>> pose = head_pose(X, 100 * X[:, :2] * [1, -1] + [320, 240], 500.0, (319.5, 239.5))
-    >>> pose.angles.round(6) + 0.0, round(float(pose.camera.t[2]), 6)
+    >>> frame_angles(pose.camera.R, np.eye(3)).round(6) + 0.0, round(float(pose.camera.t[2]), 6)
     (array([0., 0., 0.]), 5.0)
     """
     X = np.asarray(X, dtype=float)
@@ -125,9 +124,9 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
     t = xm - s * R[:2] @ Xm
     frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
-    angles, se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
+    se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
     c = np.asarray(principal_point, dtype=float)
     rvec = Rotation.from_matrix(R).as_rotvec()  # R is orthonormal by construction
     camera = PinholeCamera(rvec, np.array([*(t - c) / s, focal_length / s]),
                            float(focal_length), c)
-    return HeadPose(camera, angles, se, aniso)
+    return HeadPose(camera, se, aniso)

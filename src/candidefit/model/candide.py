@@ -224,7 +224,7 @@ def lookup_unit(name, names, ids, what, path=None) -> int:
     key = _norm(name)
     for seq in (ids, names):
         for i, n in enumerate(seq):
-            if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
+            if _norm(n).replace(" ", "") == key.replace(" ", ""):
                 return i
     plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
     if plain.count(key) == 1:  # the name alone, of one unit only
