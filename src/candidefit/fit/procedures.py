@@ -259,7 +259,7 @@ def linear(pb: Problem) -> FitState:
 #: tenfold dampings, until the landmark error decreases by less than 1e-6 (relative; measured on
 #: 20 bench faces: within 1e-8 (relative) of the minimum scipy least_squares finds, in 4 steps
 #: on average).
-WEAK_REFINE = StoppingRule(max_steps=50, max_tries=8, rtol=1e-6, mu0=1e-3, mu_min=1e-9)
+WEAK_REFINE = StoppingRule(max_steps=50, max_tries=8, rtol=1e-6)
 
 
 def best_weak_perspective(X: np.ndarray, f: np.ndarray, start=None):

@@ -22,15 +22,12 @@ _C = TypeVar("_C")
 
 @dataclass(frozen=True)
 class StoppingRule:
-    """When :func:`refine_camera` stops, and how it damps: at most ``max_steps`` linearisations,
-    ``max_tries`` damped solves each; it ends after an accepted step lowering the cost by at most
-    ``rtol`` of it; ``mu0`` the first damping (relative to diag ``JᵀJ``), ``mu_min`` its floor."""
+    """When :func:`refine_camera` stops: at most ``max_steps`` linearisations, ``max_tries`` damped
+    solves each; it ends after an accepted step lowering the cost by at most ``rtol`` of it."""
 
     max_steps: int
     max_tries: int
     rtol: float = 0.0
-    mu0: float = 1e-3
-    mu_min: float = 1e-9
 
 
 def damped_step(solve: Callable[[float], np.ndarray], trial: Callable[[np.ndarray], _T | None], mu: float,
@@ -58,7 +55,7 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule,
     Returns a camera of the same class, ``camera`` itself when no step lowered the error."""
     x = np.asarray(x, dtype=float)
     cam: Any = camera
-    mu = rule.mu0
+    mu = 1e-3  # the first damping, relative to diag JᵀJ
     centre = x.mean(axis=0)
     L = cam.step_basis(centre, float(np.sqrt(np.mean(np.sum((x - centre) ** 2, axis=1)))))
     d = cam.project(X) - x
@@ -79,7 +76,7 @@ def refine_camera(camera: _C, X: Any, x: Any, rule: StoppingRule,
             c = float(np.einsum("ij,ij->", d_new, d_new))
             return (new, c, d_new) if c < cost else None
 
-        state, mu = damped_step(partial(solve, H, g), trial, mu, rule.max_tries, rule.mu_min)
+        state, mu = damped_step(partial(solve, H, g), trial, mu, rule.max_tries)
         if state is None:
             break
         cam, c_new, d = state
