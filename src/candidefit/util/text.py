@@ -41,10 +41,10 @@ def _read_text(path: Path, what: str) -> str:
     return text
 
 
-def _show(text: str, limit: int = 40) -> str:
-    """``repr`` of a piece of a file for a message, cut to about ``limit`` characters."""
+def _show(text: str) -> str:
+    """``repr`` of a piece of a file for a message, cut to about 40 characters."""
     text = str(text)
-    return repr(text) if len(text) <= limit else repr(text[:limit]) + "..."
+    return repr(text) if len(text) <= 40 else repr(text[:40]) + "..."
 
 
 def _number(tok: str, path, lineno, what="coordinate") -> float:

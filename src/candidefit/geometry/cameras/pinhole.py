@@ -131,8 +131,7 @@ class PinholeCamera(_Rotated):
                 raise InputError("the pinhole camera needs image_size (whose centre is the principal point) "
                                  "or principal_point", param="image_size")
             principal_point = _image_centre(image_size)
-        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights,
-                                focal_range=focal_range if focal_length is None else None)
+        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights, focal_range=focal_range)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound of each parameter: an estimated focal length lies in
