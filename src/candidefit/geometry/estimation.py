@@ -205,7 +205,7 @@ def _increment_rotation(d: np.ndarray) -> np.ndarray:
     else:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    K = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+    K = skew(d)
     return np.eye(3) + a * K + b * (K @ K)
 
 
