@@ -129,12 +129,7 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         lns.append(ln)
         if icol is not None:
             idx.append(_int_cell(cells[icol], "point index", path, ln))
-    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
-    if icol is not None:
-        order = _index_order(idx, lns, path)
-        out = out[order]
-        lns = [lns[k] for k in order]
-    return out, lns
+    return _in_index_order(pts, lns, idx, path)
 
 
 def _other_separator(cells: list[str]) -> str | None:
@@ -172,9 +167,11 @@ def _header_columns(names: list[str], path: Path, line: int) -> tuple[int, int, 
     return xcol, ycol, None
 
 
-def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
-    """The rows of the point indices ``idx`` (on lines ``lns``) in index order; InputError for an
-    index listed twice, or missing (named, on the line of the first index out of range)."""
+def _in_index_order(pts: list, lns: list[int], idx: list[int], path: Path) -> tuple[np.ndarray, list[int]]:
+    """The points (n, 2) and their lines ``lns`` in the order of their indices ``idx`` (none: as read);
+    InputError for an index listed twice, or missing (named, on the line of the first index out of range)."""
+    if not idx:
+        return np.array(pts, dtype=np.float64).reshape(-1, 2), lns
     where: dict[int, int] = {}
     for k, (j, ln) in enumerate(zip(idx, lns, strict=True)):
         if j in where:
@@ -188,7 +185,8 @@ def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
         one_based = " (1-based indices? number them from 0)" if sorted(idx) == list(range(1, n + 1)) else ""
         raise InputError(f"point {'index' if len(missing) == 1 else 'indices'} {shown} missing: {n} points have "
                          f"the indices 0..{n - 1} (0-based), but this line has {idx[k]}{one_based}", path, lns[k])
-    return np.array([where[j] for j in range(n)])
+    order = [where[j] for j in range(n)]
+    return np.array(pts, dtype=np.float64)[order], [lns[k] for k in order]
 
 
 def _skip_ws(text: str, i: int) -> int:
@@ -245,15 +243,11 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             item = [item["x"], item["y"]]
         pts.append(_json_point(item, k, path, ln))
         lns.append(ln)
-    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
     given = [j for j in idx if j is not None]
-    if not given:
-        return out, lns
-    if len(given) != len(pts):
+    if given and len(given) != len(pts):
         k = idx.index(None)
         raise InputError(f"landmark {k} has no point index, other landmarks have one", path, lns[k])
-    order = _index_order(given, lns, path)
-    return out[order], [lns[k] for k in order]
+    return _in_index_order(pts, lns, given, path)
 
 
 def _json_point(item, k: int, path: Path, ln: int) -> list[float]:
