@@ -12,51 +12,33 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread, _rotations_of_rows
-from candidefit.geometry.rotations import euler_from_rotation, skew
+from candidefit.geometry.estimation import _check_spread, _rotations_of_rows, affine_camera
+from candidefit.geometry.rotations import euler_from_rotation, skew, yaw_pitch_roll
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
 
 _EULER_STEP = 1e-6  # radians, the central differences of the Euler angles
 _DEPTH_STEP = 0.02  # relative, the central differences of the angles in the depth scale
-_GIMBAL_DEG = 89.0
 
 
 class HeadPose(NamedTuple):
-    """A pose: its pinhole camera (model to camera), the yaw/pitch/roll (degrees) of ``camera.R @
-    frame``, their standard errors (degrees) and the anisotropy ``σ₁/σ₂`` of the affine camera the
-    pose rounds (1: a rigid turn explains the points)."""
+    """A pose: its pinhole camera (model to camera), the standard errors (degrees) of the yaw/pitch/roll
+    of ``camera.R @ frame`` (:func:`frame_angles`) and the anisotropy ``σ₁/σ₂`` of the affine camera
+    the pose rounds (1: a rigid turn explains the points)."""
 
     camera: PinholeCamera
-    angles: np.ndarray
     standard_errors: np.ndarray
     anisotropy: float
 
 
-def _yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
-    """Yaw, pitch, roll (degrees, (..., 3)) of camera rotations ``R`` (..., 3, 3): the closed form
-    of :func:`candidefit.geometry.rotations.euler_from_rotation` (``R_FRONTAL·R = R_y R_x R_z``)
-    away from gimbal lock (|pitch| < 90°), vectorised."""
-    Rh = R * np.array([1.0, -1.0, -1.0])[:, None]  # R_FRONTAL @ R
-    yaw = np.arctan2(Rh[..., 0, 2], Rh[..., 2, 2])
-    pitch = np.arcsin(np.clip(-Rh[..., 1, 2], -1.0, 1.0))
-    roll = np.arctan2(Rh[..., 1, 0], Rh[..., 1, 1])
-    return np.degrees(np.stack([yaw, pitch, roll], axis=-1))
-
-
 def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Yaw, pitch, roll (degrees) of ``R @ frame``: a body frame given in model coordinates, seen
-    through the model-to-camera rotation ``R`` (the closed form of :func:`_yaw_pitch_roll`, the
-    general conversion near gimbal lock).
+    through the model-to-camera rotation ``R`` (:func:`~candidefit.geometry.rotations.euler_from_rotation`).
 
     >>> frame_angles(np.diag([1.0, -1.0, -1.0]), np.eye(3)) + 0.0  # the camera's frontal view
     array([0., 0., 0.])
     """
-    RH = np.asarray(R, dtype=float) @ frame
-    ang = _yaw_pitch_roll(RH)
-    if abs(ang[1]) > _GIMBAL_DEG:
-        return np.array(euler_from_rotation(RH))
-    return ang
+    return np.array(euler_from_rotation(np.asarray(R, dtype=float) @ frame))
 
 
 def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
@@ -77,35 +59,23 @@ _STEPS = np.eye(3) + skew(np.vstack([_EULER_STEP * np.eye(3), -_EULER_STEP * np.
 _DEPTH_SCALES = np.array([[[1.0, 1.0, 1.0]], [[1.0, 1.0, 1.0 + _DEPTH_STEP]], [[1.0, 1.0, 1.0 - _DEPTH_STEP]]])
 
 
-def _angles_and_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`frame_angles` (3,) of ``Rs[0]``, ``d (yaw, pitch, roll) / d δ`` (3, 3) at
-    ``exp([δ]_x) Rs[0]`` (degrees per radian) and ``d (yaw, pitch, roll) / d k`` (3,) of the depth
-    scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``), by central differences (one vectorised
-    Euler conversion)."""
-    RH = Rs[0] @ frame
-    ang = _yaw_pitch_roll(np.concatenate([RH[None], _STEPS @ RH, Rs[1:] @ frame]))  # (9, 3)
-    diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
-    J, dk = diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
-    if abs(ang[0, 1]) > _GIMBAL_DEG:  # the closed form loses roll near ±90° pitch: the general one
-        return frame_angles(Rs[0], frame), J, dk
-    return ang[0], J, dk
+def _angle_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``d (yaw, pitch, roll) / d δ`` (3, 3) of ``exp([δ]_x) Rs[0] @ frame`` (degrees per radian) and
+    ``d (yaw, pitch, roll) / d k`` (3,) of the depth scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``),
+    by central differences (one vectorised Euler conversion)."""
+    ang = yaw_pitch_roll(np.concatenate([_STEPS @ (Rs[0] @ frame), Rs[1:] @ frame]))  # (8, 3)
+    diff = (np.concatenate([ang[:3] - ang[3:6], ang[6:7] - ang[7:8]]) + 180.0) % 360.0 - 180.0  # (4, 3)
+    return diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
 
 
-def _affine_camera(X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2): ``M`` (2, 3), ``X̄``, ``x̄``."""
-    Xm, xm = X.mean(axis=0), x.mean(axis=0)
-    Xc = X - Xm
-    return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
-
-
-def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> tuple[np.ndarray, np.ndarray]:
-    """The angles of ``Rs[0] @ frame`` and their standard errors (module docstring)."""
+def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> np.ndarray:
+    """The standard errors of the angles of ``Rs[0] @ frame`` (:func:`head_pose`)."""
     r = (s * X @ Rs[0][:2].T + t - x).ravel()
     J = _jacobian(Rs[0], s, X)
     cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
-    angles, A, dk = _angles_and_jacobians(Rs, frame)
+    A, dk = _angle_jacobians(Rs, frame)
     var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
-    return angles, np.sqrt(var)
+    return np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
@@ -121,7 +91,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
         Pixels, to lift the pose to a pinhole camera at depth ``focal_length / s``.
     principal_point : (float, float)
     frame : ndarray (3, 3), optional
-        The body frame whose angles are reported, in model coordinates (default: the model's).
+        The body frame whose angles' standard errors are given, in model coordinates (default: the model's).
     se_factor, se_floor_deg, depth_sd : float
         The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
         ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
@@ -139,7 +109,7 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
 
     >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
     >>> pose = head_pose(X, 100 * X[:, :2] * [1, -1] + [320, 240], 500.0, (319.5, 239.5))
-    >>> pose.angles.round(6) + 0.0, round(float(pose.camera.t[2]), 6)
+    >>> frame_angles(pose.camera.R, np.eye(3)).round(6) + 0.0, round(float(pose.camera.t[2]), 6)
     (array([0., 0., 0.]), 5.0)
     """
     X = np.asarray(X, dtype=float)
@@ -147,17 +117,16 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     what = "head pose"
     if len(X) < 4:
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
-    _check_spread(X, None, what, 3)
-    _check_spread(x, None, what, 2)
-    M, Xm, xm = _affine_camera(X, x)
+    _check_spread(X, x, None, what)
+    M, Xm, xm = affine_camera(X, x)
     Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
     R, s = Rs[0], float(sv[0].mean())
     aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
     t = xm - s * R[:2] @ Xm
     frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
-    angles, se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
+    se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
     c = np.asarray(principal_point, dtype=float)
     rvec = Rotation.from_matrix(R).as_rotvec()  # R is orthonormal by construction
     camera = PinholeCamera(rvec, np.array([*(t - c) / s, focal_length / s]),
                            float(focal_length), c)
-    return HeadPose(camera, angles, se, aniso)
+    return HeadPose(camera, se, aniso)

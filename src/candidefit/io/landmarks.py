@@ -14,11 +14,13 @@ import numpy as np
 from candidefit.errors import InputError, whole_number
 from candidefit.util.atomic import write_file
 from candidefit.util.files import check_regular_file
+from candidefit.util.jsonable import parse_json
 from candidefit.util.text import _csv_rows, _int_cell, _is_number, _lines, _number, _read_text, _show
 
 __all__ = ["read_landmarks", "write_pts", "format_pts", "inter_ocular_distance"]
 
-def _read_pts(text: str, path: Path) -> np.ndarray:
+def _read_pts(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
+    """The points of a ``.pts`` file, and per point the line a count mismatch names (``n_points:``)."""
     lines = _lines(text)
     last = max(ln for ln, s in lines if s)  # the file is not blank (checked by _read_text)
     i, declared, decl_line = _pts_header(lines, path, last)
@@ -30,7 +32,7 @@ def _read_pts(text: str, path: Path) -> np.ndarray:
     for ln, s in lines[i:]:
         if s and not s.startswith("#"):
             raise InputError(f"data after the closing '}}': {_show(s)}", path, ln)
-    return np.array(rows, dtype=np.float64).reshape(-1, 2)
+    return np.array(rows, dtype=np.float64).reshape(-1, 2), [decl_line] * len(rows)
 
 
 def _pts_header(lines: list, path: Path, last: int) -> tuple[int, int, int]:
@@ -127,12 +129,7 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         lns.append(ln)
         if icol is not None:
             idx.append(_int_cell(cells[icol], "point index", path, ln))
-    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
-    if icol is not None:
-        order = _index_order(idx, lns, path)
-        out = out[order]
-        lns = [lns[k] for k in order]
-    return out, lns
+    return _in_index_order(pts, lns, idx, path)
 
 
 def _other_separator(cells: list[str]) -> str | None:
@@ -170,9 +167,11 @@ def _header_columns(names: list[str], path: Path, line: int) -> tuple[int, int, 
     return xcol, ycol, None
 
 
-def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
-    """The rows of the point indices ``idx`` (on lines ``lns``) in index order; InputError for an
-    index listed twice, or missing (named, on the line of the first index out of range)."""
+def _in_index_order(pts: list, lns: list[int], idx: list[int], path: Path) -> tuple[np.ndarray, list[int]]:
+    """The points (n, 2) and their lines ``lns`` in the order of their indices ``idx`` (none: as read);
+    InputError for an index listed twice, or missing (named, on the line of the first index out of range)."""
+    if not idx:
+        return np.array(pts, dtype=np.float64).reshape(-1, 2), lns
     where: dict[int, int] = {}
     for k, (j, ln) in enumerate(zip(idx, lns, strict=True)):
         if j in where:
@@ -186,7 +185,8 @@ def _index_order(idx: list[int], lns: list[int], path: Path) -> np.ndarray:
         one_based = " (1-based indices? number them from 0)" if sorted(idx) == list(range(1, n + 1)) else ""
         raise InputError(f"point {'index' if len(missing) == 1 else 'indices'} {shown} missing: {n} points have "
                          f"the indices 0..{n - 1} (0-based), but this line has {idx[k]}{one_based}", path, lns[k])
-    return np.array([where[j] for j in range(n)])
+    order = [where[j] for j in range(n)]
+    return np.array(pts, dtype=np.float64)[order], [lns[k] for k in order]
 
 
 def _skip_ws(text: str, i: int) -> int:
@@ -217,8 +217,6 @@ def _json_children(text: str, start: int, dec: json.JSONDecoder):
 
 
 def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
-    from candidefit.util.jsonable import parse_json
-
     dec = json.JSONDecoder()
     obj = parse_json(text, path, "a landmark file (a list of [x, y] pairs)")
     line_of = lambda off: text.count("\n", 0, off) + text.count("\r", 0, off) - text.count("\r\n", 0, off) + 1  # noqa: E731
@@ -245,15 +243,11 @@ def _read_json(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
             item = [item["x"], item["y"]]
         pts.append(_json_point(item, k, path, ln))
         lns.append(ln)
-    out = np.array(pts, dtype=np.float64).reshape(-1, 2)
     given = [j for j in idx if j is not None]
-    if not given:
-        return out, lns
-    if len(given) != len(pts):
+    if given and len(given) != len(pts):
         k = idx.index(None)
         raise InputError(f"landmark {k} has no point index, other landmarks have one", path, lns[k])
-    order = _index_order(given, lns, path)
-    return out[order], [lns[k] for k in order]
+    return _in_index_order(pts, lns, given, path)
 
 
 def _json_point(item, k: int, path: Path, ln: int) -> list[float]:
@@ -295,9 +289,6 @@ def _object_index(item: dict, k: int, path: Path, line: int) -> int | None:
     return j
 
 
-_READERS = (".pts", ".csv", ".json")
-
-
 def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     r"""Read 2D landmarks (n, 2) in file (or index) order from a ``.pts`` (iBUG), ``.csv``
     (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with an
@@ -318,16 +309,10 @@ def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
         whole_number(n_points, "n_points")
     path = check_regular_file(Path(path), None, "landmark")  # a folder or a missing file before its suffix
     ext = path.suffix.lower()
-    if ext not in _READERS:
+    readers = {".pts": _read_pts, ".csv": _read_csv, ".json": _read_json}
+    if ext not in readers:
         raise InputError(f"unknown landmark file type {ext or '(no extension)'!r}: use .pts, .csv or .json", path)
-    text = _read_text(path, "landmark")
-    if ext == ".pts":
-        pts = _read_pts(text, path)
-        if n_points is not None and pts.shape[0] != n_points:
-            ln = next((i for i, s in _lines(text) if s.lower().startswith("n_points")), None)
-            raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path, ln)
-        return pts
-    pts, lns = _read_csv(text, path) if ext == ".csv" else _read_json(text, path)
+    pts, lns = readers[ext](_read_text(path, "landmark"), path)
     if n_points is not None and pts.shape[0] != n_points:
         raise InputError(f"expected {n_points} landmarks, the file has {pts.shape[0]}", path,
                          lns[n_points] if pts.shape[0] > n_points else max(lns))

@@ -48,7 +48,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 def _unit_id(name: str) -> str:
     """Short identifier of an animation unit: ``AUV0``, ``FAP3`` (else its whole name)."""
-    m = re.match(r"^(AUV)\s*(\d+)\b", name) or re.match(r"^(FAP)\s*(\d+)\b", name)
+    m = re.match(r"^(AUV|FAP)\s*(\d+)\b", name)
     return f"{m.group(1)}{m.group(2)}" if m else name
 
 
@@ -224,7 +224,7 @@ def lookup_unit(name, names, ids, what, path=None) -> int:
     key = _norm(name)
     for seq in (ids, names):
         for i, n in enumerate(seq):
-            if _norm(n) == key or _norm(n).replace(" ", "") == key.replace(" ", ""):
+            if _norm(n).replace(" ", "") == key.replace(" ", ""):
                 return i
     plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
     if plain.count(key) == 1:  # the name alone, of one unit only

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
@@ -10,13 +9,13 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras.base import (
+    _focal_in_range,
     _focal_range,
     _frozen_array,
     _image_centre,
     _points,
     _pose_entries,
     _positive,
-    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
@@ -132,8 +131,7 @@ class PinholeCamera(_Rotated):
                 raise InputError("the pinhole camera needs image_size (whose centre is the principal point) "
                                  "or principal_point", param="image_size")
             principal_point = _image_centre(image_size)
-        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights,
-                                focal_range=focal_range if focal_length is None else None)
+        return estimate_pinhole(X, x, focal_length, principal_point, weights=weights, focal_range=focal_range)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound of each parameter: an estimated focal length lies in
@@ -144,25 +142,13 @@ class PinholeCamera(_Rotated):
         return lower, upper
 
     def stepped(self, delta: Any) -> Self:
-        """The camera with parameters ``params + delta`` (the solver's update), an estimated
-        focal length clipped to :attr:`focal_range`.
-
-        Raises
-        ------
-        InputError
-            If the focal length would not be positive or a parameter not finite (``param="delta"``).
-        """
+        """The camera with parameters ``params + delta`` (the solver's update), an estimated focal length
+        clipped to :attr:`focal_range`; InputError (``param="delta"``) if it would not stay positive or
+        a parameter finite."""
         d = self._delta(delta)
-        f = self.focal_length
-        if self.estimate_focal:
-            f += float(d[6])
-            if self.focal_range is not None:
-                f = min(max(f, self.focal_range[0]), self.focal_range[1])
-        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[3:6])
-        if not (f > 0 and math.isfinite(f) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise self._step_error("the focal length must stay positive and every parameter finite")
-        return self._unchecked(rvec=rvec, t=t, focal_length=f, principal_point=self.principal_point,
-                               estimate_focal=self.estimate_focal, focal_range=self.focal_range)
+        f = _focal_in_range(self.focal_length + float(d[6]), self.focal_range) if self.estimate_focal \
+            else self.focal_length
+        return self._stepped_pose(d, slice(3, 6), focal_length=f)
 
     def depth(self, X: Any) -> np.ndarray:
         """Camera z of the points (..., N); positive means in front of the camera."""

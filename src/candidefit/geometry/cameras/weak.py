@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
@@ -13,7 +12,6 @@ from candidefit.geometry.cameras.base import (
     _points,
     _pose_entries,
     _positive,
-    _readonly,
     _Rotated,
     _rotation_jacobian_points,
     _rotation_vector,
@@ -49,11 +47,7 @@ class WeakPerspectiveCamera(_Rotated):
     @property
     def matrix(self) -> np.ndarray:
         """Affine camera matrix ``[[s R_1, tx], [s R_2, ty], [0, 0, 0, 1]]`` (H&Z Eq. 6.22)."""
-        P = np.zeros((3, 4))
-        P[:2, :3] = self.scale * self.R[:2]
-        P[:2, 3] = self.t
-        P[2, 3] = 1.0
-        return P
+        return np.vstack([np.column_stack([self.scale * self.R[:2], self.t]), [0.0, 0.0, 0.0, 1.0]])
 
     @property
     def n_params(self) -> int:
@@ -84,19 +78,10 @@ class WeakPerspectiveCamera(_Rotated):
         return lower, np.full(6, np.inf)
 
     def stepped(self, delta: Any) -> Self:
-        """The camera with parameters ``params + delta`` (the solver's update).
-
-        Raises
-        ------
-        InputError
-            If the scale would not be positive or a parameter not finite (``param="delta"``).
-        """
+        """The camera with parameters ``params + delta`` (the solver's update); InputError
+        (``param="delta"``) if the scale would not stay positive or a parameter finite."""
         d = self._delta(delta)
-        s = self.scale + float(d[3])
-        rvec, t = _readonly(self.rvec + d[:3]), _readonly(self.t + d[4:6])
-        if not (s > 0 and math.isfinite(s) and np.isfinite(rvec).all() and np.isfinite(t).all()):
-            raise self._step_error("the scale must stay positive and every parameter finite")
-        return self._unchecked(rvec=rvec, scale=s, t=t)
+        return self._stepped_pose(d, slice(4, 6), scale=self.scale + float(d[3]))
 
     def step_basis(self, centre: np.ndarray, radius: float) -> np.ndarray:
         """``diag(1, 1, 1, r, r, r)``: steps of the scale and translation in units of the image points'
