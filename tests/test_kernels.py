@@ -412,8 +412,8 @@ def test_contour_rematch_is_the_match_and_the_moved_rows(fitter):
 
 
 def test_fold_measures_are_the_plain_formulas(fitter):
-    """g (Eq. 9), e_flip and e_flipw (unit normals, n̂·n̄ < 0, half the cross products' norms) and
-    the fold count of c·n̄ < 0, against NumPy, with folded triangles."""
+    """g (Eq. 9), e_flip and e_flipw (unit normals, n̂·n̄ < 0, half the cross products' norms)
+    against NumPy, with folded triangles; PriorTerm.n_flipped is e_flip, the count of c·n̄ < 0."""
     setup = fitter.setup()
     prior = setup.prior
     p = np.random.default_rng(12).normal(0, 1.5, setup.basis.shape[2])
@@ -422,12 +422,12 @@ def test_fold_measures_are_the_plain_formulas(fitter):
     nrm = np.linalg.norm(c, axis=1)
     n = c / nrm[:, None]
     flipped = np.einsum("ij,ij->i", n, prior.n_bar) < 0
-    g, flips, flips_w, folded = K.fold_measures(e1, e2, prior.n_bar)
-    assert flips == int(flipped.sum()) > 5 and folded == int(np.sum(np.einsum("ij,ij->i", c, prior.n_bar) < 0))
+    g, flips, flips_w = K.fold_measures(e1, e2, prior.n_bar)
+    assert flips == int(flipped.sum()) == int(np.sum(np.einsum("ij,ij->i", c, prior.n_bar) < 0)) > 5
     assert g == pytest.approx(float(np.sum((n - prior.n_bar) ** 2)), rel=1e-13)
     assert flips_w == pytest.approx(0.5 * float(nrm[flipped].sum()), rel=1e-13)
     assert prior.measures(p) == (g, flips, flips_w)
-    assert fitter.term.n_flipped(e1, e2) == folded
+    assert fitter.term.n_flipped(e1, e2) == flips
 
 
 def test_projection_kernels_are_the_homogeneous_formula():
@@ -594,9 +594,8 @@ def test_shape_ridge_normal_equations_match_the_dense_reference_and_finite_diffe
     np.testing.assert_allclose(g[nc:] - g0[nc:], J.T @ r, rtol=0, atol=1e-12)
     assert np.array_equal(H[:nc], H0[:nc]) and np.array_equal(g[:nc], g0[:nc])
     assert v == pytest.approx(float(r @ r), rel=1e-12) and v > 0
-    assert K.shape_ridge_value(pf, ridge) == pytest.approx(v, rel=1e-14)
     h = 1e-6
-    fd = np.array([(K.shape_ridge_value(pf + h * e, ridge) - K.shape_ridge_value(pf - h * e, ridge))
+    fd = np.array([(float(ridge @ (pf + h * e) ** 2) - float(ridge @ (pf - h * e) ** 2))
                    / (2 * h) for e in np.eye(free.size)])
     np.testing.assert_allclose(fd, 2.0 * (g[nc:] - g0[nc:]), rtol=1e-6, atol=1e-6)
 

@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from contextlib import closing, contextmanager, suppress
+from contextlib import closing, suppress
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
@@ -304,18 +304,9 @@ class Fitter:
         state["_pool"], state["_restricted"] = None, {}  # the workers are this process's
         return state
 
-    @contextmanager
     def _one_blas_thread(self):
-        """A context holding BLAS to one thread during a fit, setting back what it changed."""
-        libs = _thread_controller(len(sys.modules)).lib_controllers
-        changed = [(lib, n) for lib in libs if (n := lib.get_num_threads()) not in (1, None)]
-        for lib, _ in changed:
-            lib.set_num_threads(1)
-        try:
-            yield
-        finally:
-            for lib, n in changed:
-                lib.set_num_threads(n)
+        """A context holding BLAS to one thread during a fit, setting back the caller's setting."""
+        return _thread_controller(len(sys.modules)).limit(limits=1)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
         """The precomputed setup of the fits with the shape estimated (or held: ``fixed_shape``),

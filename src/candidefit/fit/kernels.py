@@ -29,7 +29,6 @@ __all__ = [
     "prior_value",
     "fold_measures",
     "shape_ridge_normal_equations",
-    "shape_ridge_value",
     "edges_at",
     "vertex_columns",
     "interpolate_rows",
@@ -160,28 +159,20 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw``
-    (their deformed areas) and the count of ``c_k·n̄_k < 0`` (``c = e1 × e2``,
-    :meth:`PriorTerm.n_flipped <candidefit.fit.prior.PriorTerm.n_flipped>`).
-    """
+    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``) and ``e_flipw``
+    (their deformed areas)."""
+    n = np.empty(3)
     g = 0.0
     flips = 0
-    folded = 0
     area = 0.0
     for k in range(e1.shape[0]):
-        c0 = e1[k, 1] * e2[k, 2] - e1[k, 2] * e2[k, 1]
-        c1 = e1[k, 2] * e2[k, 0] - e1[k, 0] * e2[k, 2]
-        c2 = e1[k, 0] * e2[k, 1] - e1[k, 1] * e2[k, 0]
-        nrm = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
-        n0, n1, n2 = c0 / nrm, c1 / nrm, c2 / nrm
-        d0, d1, d2 = n0 - n_bar[k, 0], n1 - n_bar[k, 1], n2 - n_bar[k, 2]
+        nrm = _unit_normal(e1, e2, k, n)
+        d0, d1, d2 = n[0] - n_bar[k, 0], n[1] - n_bar[k, 1], n[2] - n_bar[k, 2]
         g += d0 * d0 + d1 * d1 + d2 * d2
-        if n0 * n_bar[k, 0] + n1 * n_bar[k, 1] + n2 * n_bar[k, 2] < 0.0:
+        if n[0] * n_bar[k, 0] + n[1] * n_bar[k, 1] + n[2] * n_bar[k, 2] < 0.0:
             flips += 1
             area += nrm
-        if c0 * n_bar[k, 0] + c1 * n_bar[k, 1] + c2 * n_bar[k, 2] < 0.0:
-            folded += 1
-    return g, flips, 0.5 * area, folded
+    return g, flips, 0.5 * area
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -224,24 +215,14 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
             ndc = n0 * dc0 + n1 * dc1 + n2 * dc2
             dn0, dn1, dn2 = (dc0 - n0 * ndc) / nrm, (dc1 - n1 * ndc) / nrm, (dc2 - n2 * ndc) / nrm
             J0[a], J1[a], J2[a] = wk * dn0, wk * dn1, wk * dn2
-            if active:
-                Jh[a] = -w_h * (nb0 * dn0 + nb1 * dn1 + nb2 * dn2)
-        if active:
-            rh = w_h * h
-            for a in range(m):
-                ca = cc[a]
-                g[ca] += lam * (J0[a] * d0 + J1[a] * d1 + J2[a] * d2 + Jh[a] * rh)
-                Ha = H[ca]
-                for b in range(a, m):
-                    Ha[cc[b]] += lam * (J0[a] * J0[b] + J1[a] * J1[b] + J2[a] * J2[b] + Jh[a] * Jh[b])
-        else:  # the hinge's row is zero: its products add exactly nothing (H is never −0)
-            for a in range(m):
-                ca = cc[a]
-                j0, j1, j2 = J0[a], J1[a], J2[a]
-                g[ca] += lam * (j0 * d0 + j1 * d1 + j2 * d2)
-                Ha = H[ca]
-                for b in range(a, m):
-                    Ha[cc[b]] += lam * (j0 * J0[b] + j1 * J1[b] + j2 * J2[b])
+            Jh[a] = -w_h * (nb0 * dn0 + nb1 * dn1 + nb2 * dn2) if active else 0.0
+        rh = w_h * h if active else 0.0  # inactive: the hinge's row is zero and adds exactly nothing
+        for a in range(m):
+            ca = cc[a]
+            g[ca] += lam * (J0[a] * d0 + J1[a] * d1 + J2[a] * d2 + Jh[a] * rh)
+            Ha = H[ca]
+            for b in range(a, m):
+                Ha[cc[b]] += lam * (J0[a] * J0[b] + J1[a] * J1[b] + J2[a] * J2[b] + Jh[a] * Jh[b])
 
 
 # ------------------------------------------------------------------------------------------
@@ -385,19 +366,9 @@ def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (te
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _shape_ridge_value(p, ridge):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The ridge ``Σ_j ρ_j·p_j²`` of the free parameters ``p`` (``ρ = ridge``, e.g. ``λ_s·d_j²``)."""
-    v = 0.0
-    for j in range(p.shape[0]):
-        if ridge[j] != 0.0:
-            v += ridge[j] * p[j] * p[j]
-    return v
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_normal_equations(H, g, nc, p, ridge):  # pragma: no cover - compiled (tests)
-    """Add the ridge (:func:`shape_ridge_value`) to the normal equations in place (``H_jj += ρ_j``,
-    ``g_j += ρ_j·p_j`` after the ``nc`` camera columns); returns its value."""
+    """Add the ridge ``Σ_j ρ_j·p_j²`` (``ρ = ridge``) of the free parameters ``p`` to the normal
+    equations in place (``H_jj += ρ_j``, ``g_j += ρ_j·p_j`` after the ``nc`` camera columns); returns its value."""
     v = 0.0
     for j in range(p.shape[0]):
         r = ridge[j]
@@ -644,7 +615,6 @@ stepped_state = interruptible(_stepped_state)
 interpolate_rows = interruptible(_interpolate_rows)
 outline_points = interruptible(_outline_points)
 match_contour = interruptible(_match_contour)
-shape_ridge_value = interruptible(_shape_ridge_value)
 shape_ridge_normal_equations = interruptible(_shape_ridge_normal_equations)
 trial_step = interruptible(_trial_step)
 linearized_step = interruptible(_linearized_step)

@@ -117,8 +117,7 @@ class TopologyPrior:
     def measures(self, p: np.ndarray) -> tuple[float, int, float]:
         """``(g, e_flip, e_flipw)`` at parameters ``p`` in one pass (Eq. 9 and the fold counts, the
         compiled :func:`candidefit.fit.kernels.fold_measures`)."""
-        g, flips, flips_w, _ = fold_measures(*self.edges(p), self.n_bar)
-        return g, flips, flips_w
+        return fold_measures(*self.edges(p), self.n_bar)
 
     def value(self, p: np.ndarray) -> float:
         """``g`` at parameters ``p`` (Eq. 9)."""
@@ -172,10 +171,10 @@ class PriorTerm:
                                  self.n_bar, w, w_h, cos0))
 
     def n_flipped(self, e1: np.ndarray, e2: np.ndarray) -> int:
-        """``e_flip``: triangles with ``(e1 × e2)·n̄ < 0`` (turned by more than 90°; the compiled
+        """``e_flip``: triangles turned by more than 90° (the compiled
         :func:`candidefit.fit.kernels.fold_measures`)."""
         return fold_measures(np.ascontiguousarray(e1, dtype=float), np.ascontiguousarray(e2, dtype=float),
-                             self.n_bar)[3]
+                             self.n_bar)[1]
 
 
 def _normals(n_bar, area_bar):

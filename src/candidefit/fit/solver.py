@@ -19,7 +19,6 @@ from candidefit.fit.kernels import (
     interpolate_rows,
     linearized_step,
     rematch_contour,
-    shape_ridge_value,
     trial_step,
 )
 from candidefit.fit.prior import PriorTerm
@@ -106,7 +105,7 @@ class _Solver:
 
     def ridge_value(self, p_free: np.ndarray) -> float:
         """The ridge ``Σ_j ρ_j·p_j²`` at the free parameters ``p_free`` (0 without ridge)."""
-        return shape_ridge_value(p_free, self.ridge) if self.ridge.size else 0.0
+        return float(self.ridge @ (p_free * p_free)) if self.ridge.size else 0.0
 
     def restore(self, camera, p: np.ndarray, corr: _Corr) -> None:
         """Put the solver back at a saved state: camera, parameters and correspondences (copied
@@ -137,7 +136,7 @@ class _Solver:
             self.X[rows] += ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
-        """``e_flip`` of the current state: triangles with ``(e1 × e2)·n̄ < 0``."""
+        """``e_flip`` of the current state: triangles turned by more than 90°."""
         return self.term.n_flipped(self.e1, self.e2)
 
     def landmark_cost(self, camera=None, X=None) -> float:
