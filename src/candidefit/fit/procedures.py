@@ -117,21 +117,12 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
 def joint(pb: Problem) -> FitState:
     """Ahlberg & Forchheimer (Eq. 8): camera and every parameter jointly (damped Gauss–Newton),
     then again with the shape fixed; each stage until the cost decreases by less than
-    ``min(tol, JOINT_TOL)`` (relative) or ``max_iterations`` iterations."""
-    setup, options = pb.setup, pb.options
+    ``min(tol, JOINT_TOL)`` (relative) or ``max_iterations`` iterations (:func:`_level`)."""
     solver, corr, _ = _start(pb)
-    history = [solver.cost()]
-    tol = min(options.tol, JOINT_TOL)
-    it = 0
-    for b in range(len(setup.blocks)):
-        for _ in range(options.max_iterations):
-            it += 1
-            ok = solver.iterate(block=b)
-            prev, cost = history[-1], solver.cost()
-            history.append(cost)
-            if not ok or prev - cost <= tol * max(prev, 1e-300):
-                break
-    X = corr.points_and_basis(setup, solver.p)[0]
+    history, it, n = [solver.cost()], 0, pb.options.max_iterations
+    for b in range(len(pb.setup.blocks)):
+        _, it, _ = _level(solver, corr, False, min(pb.options.tol, JOINT_TOL), history, range(it + 1, it + n + 1), 0, b)
+    X = corr.points_and_basis(pb.setup, solver.p)[0]
     return FitState(solver.camera, solver.p, X, corr, history, it, True, solver.lam)
 
 
@@ -152,16 +143,16 @@ def alternating(pb: Problem) -> FitState:
 
 
 def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
-           patience: int) -> tuple[tuple, int, bool]:
-    """Outer iterations ``its`` at one prior weight until the cost decreases by less than ``tol``
-    (relative; while triangles are folded, up to ``patience`` more as long as the cost falls and the
-    folds do not grow). Returns the best ``(cost, camera, p, correspondences)``, the last iteration
-    and whether the level converged."""
+           patience: int, block: int | None = None) -> tuple[tuple, int, bool]:
+    """Outer iterations ``its`` (over every block, or only ``block``) at one prior weight until the
+    cost decreases by less than ``tol`` (relative; while triangles are folded, up to ``patience`` more
+    as long as the cost falls and the folds do not grow). Returns the best ``(cost, camera, p,
+    correspondences)``, the last iteration and whether the level converged."""
     best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
     folds_at_tol, it = None, its.start - 1
     for it in its:
         prev = history[-1]
-        ok = solver.iterate(cost=prev)
+        ok = solver.iterate(cost=prev, block=block)
         cost = solver.last_cost if ok else prev
         if dynamic and solver.rematch_contour():
             cost = solver.cost()
