@@ -75,27 +75,27 @@ class _Solver:
         self._outline = tuple(VertexBasis(v_bar_o, basis_o, *setup.outline_columns) if self.contour is not None else
                               VertexBasis(np.zeros((0, 3)), np.zeros((0, 3, setup.basis.shape[2])),
                                           np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)))
-        #: the free parameters' basis of the model vertices as the kernels take it
-        self._free_basis = tuple(VertexBasis(setup.model.vertices, setup.free_basis, *setup.free_basis_columns))
         self._x2: np.ndarray | None = None  # the outline projected by the last accepted step
         self.refresh()
 
     # state -----------------------------------------------------------------------------------
     def refresh(self) -> None:
         """Recompute the model points, their basis and the edges from ``p`` and the correspondences."""
-        n = self.corr.i0.size
+        setup, corr, n = self.setup, self.corr, self.corr.i0.size
+        held = self.p.copy()
+        held[setup.free] = 0.0  # the parameters not estimated (e.g. a fixed shape) move the vertices
+        V = setup.model.vertices + setup.basis @ held if held.any() else setup.model.vertices
+        #: the free parameters' basis of those vertices as the kernels take it
+        self._free_basis = tuple(VertexBasis(V, setup.free_basis, *setup.free_basis_columns))
         self.X = np.empty((n, 3))
-        self.B_free = np.empty((n, 3, self.setup.free.size))
+        self.B_free = np.empty((n, 3, setup.free.size))
         #: each model point's nonzero columns of B_free: rcols[i, :rn[i]] (interpolate_rows)
-        self.rcols = np.empty((n, self.setup.free.size), dtype=np.int64)
+        self.rcols = np.empty((n, setup.free.size), dtype=np.int64)
         self.rn = np.empty(n, dtype=np.int64)
-        self.p_fixed = self.p.copy()
-        self.p_fixed[self.setup.free] = 0.0
-        self.has_fixed = bool(self.p_fixed.any())
-        self.refresh_rows(np.arange(n))
-        self.e1, self.e2 = self.setup.prior.edges(self.p)
+        interpolate_rows(np.arange(n), corr.i0, corr.i1, corr.t, self._free_basis, self.p[setup.free], self.points())
+        self.e1, self.e2 = setup.prior.edges(self.p)
         self.g_value = self.term.value(self.e1, self.e2) if self.lam else 0.0
-        self.r_value = self.ridge_value(self.p[self.setup.free])
+        self.r_value = self.ridge_value(self.p[setup.free])
 
     def points(self) -> tuple:
         """The model points, their basis and its columns as the kernels take them
@@ -119,21 +119,6 @@ class _Solver:
         """Go on with the prior weight ``lambda_t`` (the λ_t continuation)."""
         self.lam = float(lambda_t)
         self.g_value = self.term.value(self.e1, self.e2)
-
-    def refresh_rows(self, rows: np.ndarray) -> None:
-        """Recompute the model points and basis of the correspondences ``rows`` (after the
-        dynamic contour moved them; :func:`candidefit.fit.kernels.interpolate_rows`); the
-        parameters and edges are unchanged."""
-        setup, corr = self.setup, self.corr
-        interpolate_rows(rows, corr.i0, corr.i1, corr.t, self._free_basis, self.p[setup.free], self.points())
-        self._add_fixed(rows)
-
-    def _add_fixed(self, rows: np.ndarray) -> None:
-        """Move the model points ``rows`` by the parameters that are not estimated (held at their
-        start values, e.g. a fixed shape; none unless :attr:`has_fixed`)."""
-        if self.has_fixed:
-            b, i0, i1, t = self.setup.basis, self.corr.i0[rows], self.corr.i1[rows], self.corr.t[rows, None]
-            self.X[rows] += ((1.0 - t)[:, :, None] * b[i0] + t[:, :, None] * b[i1]) @ self.p_fixed
 
     def n_flipped(self) -> int:
         """``e_flip`` of the current state: triangles turned by more than 90°."""
@@ -215,5 +200,4 @@ class _Solver:
         moved = rematch_contour(self.contour, x2, (corr.i0, corr.i1, corr.t), self._free_basis,
                                 self.p[setup.free], self.points())
         self._x2 = None
-        self._add_fixed(moved)
         return bool(moved.size)
