@@ -403,32 +403,30 @@ class Fitter:
         CPUs with a UserWarning); raises the first bad input's InputError (``input K: ...``, K its
         0-based index), or CandidefitError when a worker died (the held workers are then closed).
         """
-        from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
+        from candidefit.util.workers import WorkerPool, capped_jobs
 
         _check_not_one_face(batch)
         jobs = None if jobs is None else capped_jobs(jobs)
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
-        n_jobs = pool.jobs if pool is not None else jobs or 1
         items = [item if isinstance(item, tuple) and len(item) == 2 else (item, None) for item in batch]
-        size = chunk_size_for(len(items), n_jobs)
-        chunks = [items[i:i + size] for i in range(0, len(items), size)]
         if pool is not None:
-            return self._collect(items, size, pool.map_chunks(_fit_chunk, chunks, chunk_size=1))
-        if n_jobs > 1 and len(chunks) > 1:  # workers for this call only
-            with WorkerPool(min(n_jobs, len(chunks)), state=self, what="a fit_many") as temporary:
-                return self._collect(items, size, temporary.map_chunks(_fit_chunk, chunks, chunk_size=1))
+            return self._collect(items, pool.map_chunks(_fit_one, items))
+        n_jobs = jobs or 1
+        if n_jobs > 1 and len(items) > 1:  # workers for this call only
+            with WorkerPool(min(n_jobs, len(items)), state=self, what="a fit_many") as temporary:
+                return self._collect(items, temporary.map_chunks(_fit_one, items))
         with self._one_blas_thread():
-            return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
+            return self._collect(items, ((i, [_fit_one(self, item)]) for i, item in enumerate(items)))
 
-    def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
-        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [outcomes])``
-        of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
+    def _collect(self, items: list, parts: Generator) -> list[FitResult]:
+        """The results of fit_many's ``items`` in input order from ``parts``, ``(start, [outcomes])``
+        in any order (:func:`_fit_one`); the first bad input raised once all are in."""
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
-            for k, (outcomes,) in chunks:
-                for i, outcome in enumerate(outcomes, start=k * size):
+            for start, outcomes in chunks:
+                for i, outcome in enumerate(outcomes, start=start):
                     if isinstance(outcome, InputError):
                         bad[i] = outcome
                         continue
@@ -621,15 +619,13 @@ def _warm_up(fitter: Fitter) -> None:
         fitter.fit(f, image_size=(640, 480))
 
 
-def _fit_chunk(fitter: Fitter, items: list) -> list[_Outcome | InputError]:
-    """The :class:`_Outcome` of fitting each of a chunk of fit_many items ``(landmarks, image_size)``
-    (BLAS threads as the worker set them); a bad input's InputError, for the caller to raise."""
-    out: list[_Outcome | InputError] = []
-    for landmarks, image_size in items:
-        t_start = time.perf_counter()
-        try:
-            one = fitter._for_points(landmarks)
-            out.append(one._solve(one._problem(landmarks, image_size, None, None), t_start))
-        except InputError as exc:
-            out.append(exc)
-    return out
+def _fit_one(fitter: Fitter, item: tuple) -> _Outcome | InputError:
+    """The :class:`_Outcome` of fitting one fit_many item ``(landmarks, image_size)`` (BLAS threads as
+    the worker set them); a bad input's InputError, for the caller to raise."""
+    landmarks, image_size = item
+    t_start = time.perf_counter()
+    try:
+        one = fitter._for_points(landmarks)
+        return one._solve(one._problem(landmarks, image_size, None, None), t_start)
+    except InputError as exc:
+        return exc
