@@ -233,8 +233,7 @@ def shape_standard_error(finals: list[tuple[_Start, np.ndarray]], cols: np.ndarr
 
 
 class _Start(NamedTuple):
-    """A view's fit as the alternation uses it (the solver's outcome, its result not yet made):
-    the validated problem and what the solver found."""
+    """A view's fit as the alternation uses it: the validated problem and the solver's outcome."""
 
     problem: Any
     outcome: Any
@@ -242,6 +241,10 @@ class _Start(NamedTuple):
     @property
     def p(self) -> np.ndarray:
         return self.outcome.p
+
+    def result(self) -> FitResult:
+        """The FitResult of the fit (as ``Fitter.fit`` makes it)."""
+        return self.problem.setup.result(self.problem.f, self.outcome.image_size, self.outcome)
 
 
 def _solve(fitter: Fitter, problem, checked: bool = True) -> _Start:
@@ -253,11 +256,6 @@ def _solve(fitter: Fitter, problem, checked: bool = True) -> _Start:
 def _checked(fitter: Fitter, start: _Start) -> _Start:
     """``start``, solved again if it was not checked."""
     return start if start.outcome.standard_errors is not None else _solve(fitter, start.problem)
-
-
-def _result(fitter: Fitter, start: _Start, fixed_shape: bool = False) -> FitResult:
-    """The FitResult of a fit (as ``Fitter.fit`` makes it)."""
-    return fitter.setup(fixed_shape).result(start.problem.f, start.outcome.image_size, start.outcome)
 
 
 def _refit(fitter: Fitter, start: _Start, shape: np.ndarray) -> _Start:
@@ -341,8 +339,8 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
                              param="items")
         ks = fitter.model.n_shape_units
         cols = np.unique(np.concatenate([fitters[k].setup().free[fitters[k].setup().free < ks] for k in good]))
-        results: list[FitResult | None] = [None if st is None or k in good else _result(fitters[k], _checked(
-            fitters[k], st)) for k, st in enumerate(starts)]
+        results: list[FitResult | None] = [None if st is None or k in good else _checked(fitters[k], st).result()
+                                           for k, st in enumerate(starts)]
         if len(good) > 1:
             terms = [_ViewTerms(fitters[k], st, cols, 1.0 / len(good)) for k, st in good.items()]
             full = np.zeros(ks)
@@ -352,7 +350,7 @@ def fit_person(fitter: Fitter, items) -> PersonFit:
             final = {k: _checked(fitters[k], st) for k, st in good.items()}
         se = shape_standard_error([(st, fitters[k].setup().free) for k, st in final.items()], cols, ks)
         for k, st in final.items():
-            results[k] = _result(fitters[k], st, fixed_shape=len(good) > 1)
+            results[k] = st.result()
     shape, shape_err = np.zeros(ks), np.full(ks, np.nan)
     shape[cols], shape_err[cols] = next(iter(final.values())).p[cols], se
     return PersonFit(shape, shape_err, tuple(results), names, {names[k]: why for k, why in left_out.items()})

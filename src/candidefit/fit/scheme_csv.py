@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,50 +16,33 @@ from candidefit.util.text import _csv_rows, _int_cell, _number, _read_text, _sho
 
 __all__ = ["read_scheme_csv", "scheme_csv_text", "write_scheme_csv"]
 
+#: The header's names of the point and vertex columns (the second: the older iBUG table's).
 _POINT_COLS = ("point", "ibug68_index_0based")
 _VERTEX_COLS = ("vertex", "candide3_vertex")
 _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f", ""}
-
-
-#: The optional columns of a scheme CSV file besides ``contour``: a pair's second vertex and
-#: its weight ``t`` (:attr:`LandmarkScheme.edge_vertices`, :attr:`LandmarkScheme.edge_t`), and
-#: the point's name (:attr:`LandmarkScheme.point_names`).
+#: The optional columns besides ``contour``: a pair's second vertex and its weight ``t``
+#: (:attr:`LandmarkScheme.edge_vertices`, :attr:`LandmarkScheme.edge_t`) and the point's name.
 _EDGE_VERTEX_COL, _EDGE_T_COL, _NAME_COL = "edge_vertex", "edge_t", "name"
 
 
-@dataclass(frozen=True)
-class _SchemeColumns:
-    """The columns of a scheme CSV file (indices into a row; None: not in the file)."""
-
-    header: list[str]
-    point: int
-    vertex: int
-    contour: int | None
-    edge_vertex: int | None
-    edge_t: int | None
-    name: int | None
-
-
-def _scheme_header(cells: list[str], path: Path, lineno: int) -> _SchemeColumns:
-    """The columns of a scheme CSV file from its header; InputError naming the file and line if
-    the point or vertex column is missing, or only one of ``edge_vertex`` and ``edge_t`` is given."""
+def _scheme_header(cells: list[str], path: Path, lineno: int) -> tuple[list[str], bool]:
+    """The column names of a scheme CSV file (the point and vertex columns named ``point`` and
+    ``vertex``) and whether the point column is the iBUG table's; InputError naming the file and
+    line if either is missing, or only one of ``edge_vertex`` and ``edge_t`` is given."""
     header = [c.lower() for c in cells]
     pc = next((header.index(c) for c in _POINT_COLS if c in header), None)
     vc = next((header.index(c) for c in _VERTEX_COLS if c in header), None)
-
-    def col(name: str) -> int | None:
-        return header.index(name) if name in header else None
-
     if pc is None or vc is None:
         raise InputError("scheme CSV header must name the columns 'point,vertex' "
                          f"(optionally ',contour,edge_vertex,edge_t,name'), found {_show(','.join(cells))}",
                          path, lineno)
-    ec, tc = col(_EDGE_VERTEX_COL), col(_EDGE_T_COL)
-    if (ec is None) != (tc is None):
+    if (_EDGE_VERTEX_COL in header) != (_EDGE_T_COL in header):
         raise InputError("scheme CSV header must name both 'edge_vertex' and 'edge_t' (the second vertex of a "
                          f"pair and its weight t) or neither, found {_show(','.join(cells))}", path, lineno)
-    return _SchemeColumns(header, pc, vc, col("contour"), ec, tc, col(_NAME_COL))
+    ibug = header[pc] == "ibug68_index_0based"
+    header[pc], header[vc] = "point", "vertex"
+    return header, ibug
 
 
 def _csv_vertex(cell: str, what: str, n_vertices: int, used: set, path: Path, lineno: int) -> int:
@@ -74,15 +56,13 @@ def _csv_vertex(cell: str, what: str, n_vertices: int, used: set, path: Path, li
     return v
 
 
-def _csv_edge(cells: list[str], cols: _SchemeColumns, v: int, contour: bool, n_vertices: int, used: set,
-              path: Path, lineno: int) -> tuple[int, float]:
+def _csv_edge(row: dict, v: int, contour: bool, n_vertices: int, used: set, path: Path,
+              lineno: int) -> tuple[int, float]:
     """The second vertex and weight ``t`` of a pair (``(v, 0.0)``: at its vertex, both cells
-    empty); InputError naming the file and line for one cell without the other, an unknown
-    vertex, a second vertex equal to the first, ``t`` outside [0, 1], or a contour pair off its
-    vertex."""
-    if cols.edge_vertex is None or cols.edge_t is None:
-        return v, 0.0
-    ec, tc = cells[cols.edge_vertex], cells[cols.edge_t]
+    empty or absent); InputError naming the file and line for one cell without the other, an
+    unknown vertex, a second vertex equal to the first, ``t`` outside [0, 1], or a contour pair off
+    its vertex."""
+    ec, tc = row.get(_EDGE_VERTEX_COL, ""), row.get(_EDGE_T_COL, "")
     if not ec and not tc:
         return v, 0.0
     if not ec or not tc:
@@ -102,26 +82,24 @@ def _csv_edge(cells: list[str], cols: _SchemeColumns, v: int, contour: bool, n_v
     return v2, t
 
 
-def _scheme_row(cells: list[str], cols, n_vertices: int, used: set, path: Path,
+def _scheme_row(row: dict, n_vertices: int, used: set, path: Path,
                 lineno: int) -> tuple[int, bool, tuple[int, int, float] | None]:
-    """One data row of a scheme CSV: its point, contour flag and ``(vertex, edge_vertex, t)``
-    (None: a point without a vertex); InputError naming the file and line."""
-    p = _int_cell(cells[cols.point], "point", path, lineno)
+    """One data row of a scheme CSV (column name -> cell): its point, contour flag and
+    ``(vertex, edge_vertex, t)`` (None: a point without a vertex); InputError naming the file and line."""
+    p = _int_cell(row["point"], "point", path, lineno)
     if p < 0:
         raise InputError(f"negative point index {p}", path, lineno)
-    c = False
-    if cols.contour is not None:
-        val = cells[cols.contour].lower()
-        if val not in _TRUE | _FALSE:
-            raise InputError(f"contour must be 0 or 1 (true/false), found {_show(cells[cols.contour])}", path, lineno)
-        c = val in _TRUE
-    if not cells[cols.vertex]:  # a point without a vertex: its name and the point count only
-        if c or any(cells[k] for k in (cols.edge_vertex, cols.edge_t) if k is not None):
+    flag = row.get("contour", "")
+    if flag.lower() not in _TRUE | _FALSE:
+        raise InputError(f"contour must be 0 or 1 (true/false), found {_show(flag)}", path, lineno)
+    c = flag.lower() in _TRUE
+    if not row["vertex"]:  # a point without a vertex: its name and the point count only
+        if c or row.get(_EDGE_VERTEX_COL) or row.get(_EDGE_T_COL):
             raise InputError("a point without a vertex cannot be a contour point or have an edge_vertex",
                              path, lineno)
         return p, c, None
-    v = _csv_vertex(cells[cols.vertex], "vertex", n_vertices, used, path, lineno)
-    return p, c, (v, *_csv_edge(cells, cols, v, c, n_vertices, used, path, lineno))
+    v = _csv_vertex(row["vertex"], "vertex", n_vertices, used, path, lineno)
+    return p, c, (v, *_csv_edge(row, v, c, n_vertices, used, path, lineno))
 
 
 def read_scheme_csv(path, model=None) -> LandmarkScheme:
@@ -150,31 +128,30 @@ def read_scheme_csv(path, model=None) -> LandmarkScheme:
     first = next(rows, None)
     if first is None:
         raise InputError("empty scheme file", path)
-    cols = _scheme_header([c.strip() for c in first[1]], path, first[0])
-    header = cols.header
+    given = [c.strip() for c in first[1]]
+    header, ibug = _scheme_header(given, path, first[0])
     pairs: list[tuple] = []  # (point, vertex, contour, edge_vertex, t)
     names: dict[int, str] = {}
     seen: dict[int, int] = {}  # point -> the line it is on
-    for lineno, row in rows:
-        cells = [c.strip() for c in row]
+    for lineno, cells in rows:
         if len(cells) != len(header):
-            raise InputError(f"expected {len(header)} columns ({','.join(header)}), found {len(cells)}",
+            raise InputError(f"expected {len(header)} columns ({','.join(given).lower()}), found {len(cells)}",
                              path, lineno)
-        p, c, pair = _scheme_row(cells, cols, model.n_vertices, used, path, lineno)
+        row = dict(zip(header, (c.strip() for c in cells), strict=True))
+        p, c, pair = _scheme_row(row, model.n_vertices, used, path, lineno)
         if p in seen:
             raise InputError(f"point {p} listed twice (first on line {seen[p]})", path, lineno)
         seen[p] = lineno
-        if cols.name is not None:
-            names[p] = cells[cols.name]
+        if _NAME_COL in row:
+            names[p] = row[_NAME_COL]
         if pair is not None:
             pairs.append((p, pair[0], c, pair[1], pair[2]))
     if not pairs:
         raise InputError("scheme file has a header but no pairs", path)
     top = max(seen)
-    ibug = header[cols.point] == "ibug68_index_0based"
     n_points = 68 if ibug and top < 68 else top + 1
     point_names: tuple[str, ...] | None = None
-    if cols.name is not None:
+    if _NAME_COL in header:
         point_names = tuple(names.get(k, "") for k in range(n_points))
     elif n_points == 68 and ibug:
         point_names = IBUG68_NAMES
