@@ -9,7 +9,7 @@ of a fixed list, so the split is deterministic).
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -111,17 +111,12 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
 @dataclass(frozen=True)
 class SubsetSplit:
     """The estimable units of one unit matrix and their subsets: ``names`` (all units),
-    ``estimable`` and ``non_estimable`` indices, the ``subsets`` ``U_k``, the ``correlation`` ``C``
-    over the estimable columns and whether it was ``restricted`` to the rows of ``I``.
-    """
+    ``estimable`` and ``non_estimable`` indices and the ``subsets`` ``U_k``."""
 
     names: tuple[str, ...]
     estimable: tuple[int, ...]
     non_estimable: tuple[int, ...]
     subsets: tuple[tuple[int, ...], ...]
-    correlation: np.ndarray = field(repr=False)
-    lambda_c: float = LAMBDA_C_DEFAULT
-    restricted: bool = True
 
     def subset_names(self) -> list[list[str]]:
         return [[self.names[i] for i in U] for U in self.subsets]
@@ -149,11 +144,10 @@ def split_parameters(M: np.ndarray, vertex_indices, names, lambda_c: float = LAM
     est = estimable_columns(M_I)
     if allowed is not None:
         est = np.array([i for i in est if i in set(int(a) for a in allowed)], dtype=np.int64)
-    C = correlation_matrix((M_I if restricted else M)[:, est])
-    local = correlation_subsets(C, lambda_c) if est.size else []
+    local = correlation_subsets(correlation_matrix((M_I if restricted else M)[:, est]), lambda_c) if est.size else []
     subsets = tuple(tuple(int(est[i]) for i in U) for U in local)
     non = tuple(int(i) for i in range(M.shape[1]) if i not in set(est.tolist()))
-    return SubsetSplit(tuple(names), tuple(int(i) for i in est), non, subsets, C, lambda_c, restricted)
+    return SubsetSplit(tuple(names), tuple(int(i) for i in est), non, subsets)
 
 
 def confounded_shape_units(S_I: np.ndarray, A_I: np.ndarray, rtol: float = 1e-9) -> dict[int, list[int]]:
