@@ -91,7 +91,8 @@ def test_model_subsets_respect_threshold(model, lambda_c):
         split = split_parameters(M, scheme.vertex_indices, names, lambda_c)
         local = {u: i for i, u in enumerate(split.estimable)}
         sub_local = [[local[u] for u in U] for U in split.subsets]
-        _check_valid(sub_local, split.correlation, lambda_c, len(split.estimable))
+        C = correlation_matrix(restrict_rows(M, scheme.vertex_indices)[:, list(split.estimable)])
+        _check_valid(sub_local, C, lambda_c, len(split.estimable))
 
 
 def test_estimable_counts(model):
@@ -112,9 +113,9 @@ def test_estimable_counts(model):
 def test_full_column_correlation_option(model):
     scheme = get_scheme("ibug68", model)
     full = split_parameters(model.A, scheme.vertex_indices, model.animation_unit_names, 0.3, restricted=False)
-    assert not full.restricted
     C = correlation_matrix(model.A[:, list(full.estimable)])
-    assert np.allclose(full.correlation, C)
+    assert full.subsets == tuple(tuple(full.estimable[i] for i in U) for U in correlation_subsets(C, 0.3))
+    assert full.subsets != split_parameters(model.A, scheme.vertex_indices, model.animation_unit_names, 0.3).subsets
 
 
 @pytest.mark.parametrize("value", [0.0, -0.1, 1.0000001, float("nan"), float("inf"), True, "0.3"])
