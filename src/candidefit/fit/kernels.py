@@ -453,7 +453,6 @@ def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compil
     """
     V, basis, vptr, vcols = vb
     X, Bf, rcols, rn = pts
-    union = np.empty(basis.shape[2], dtype=np.int64)
     for r in rows:
         a, b, tb = i0[r], i1[r], t[r]
         wa = 1.0 - tb
@@ -463,33 +462,19 @@ def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compil
                 j = vcols[k]
                 for c in range(3):
                     Bf[r, c, j] += w * basis[v, c, j]
-        # the union of both vertices' columns, increasing (as the dense sum's order)
-        m = 0
-        ka, kb = vptr[a], vptr[b]
-        while ka < vptr[a + 1] or kb < vptr[b + 1]:
-            ja = vcols[ka] if ka < vptr[a + 1] else 1 << 62
-            jb = vcols[kb] if kb < vptr[b + 1] else 1 << 62
-            j = min(ja, jb)
-            if ja == j:
-                ka += 1
-            if jb == j:
-                kb += 1
-            union[m] = j
-            m += 1
-        for c in range(3):
-            s = 0.0
-            for k in range(m):
-                j = union[k]
-                if p[j] != 0.0:
-                    s += Bf[r, c, j] * p[j]
-            X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
         nz = 0
-        for k in range(m):
-            j = union[k]
+        for j in range(Bf.shape[2]):  # the nonzero columns, increasing (as the dense sum's order)
             if Bf[r, 0, j] != 0.0 or Bf[r, 1, j] != 0.0 or Bf[r, 2, j] != 0.0:
                 rcols[r, nz] = j
                 nz += 1
         rn[r] = nz
+        for c in range(3):
+            s = 0.0
+            for k in range(nz):
+                j = rcols[r, k]
+                if p[j] != 0.0:
+                    s += Bf[r, c, j] * p[j]
+            X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
