@@ -12,7 +12,7 @@ import time
 from collections.abc import Generator, Iterable
 from contextlib import closing, suppress
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,8 +24,8 @@ from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
-from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors
-from candidefit.geometry.cameras import Camera, camera_class
+from candidefit.fit.uncertainty import normal_matrices, standard_errors
+from candidefit.geometry.cameras import camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 
@@ -328,7 +328,7 @@ class Fitter:
         problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
             outcome = fitter._solve(problem, t_start)
-        return problem.setup.result(problem.f, outcome.image_size, outcome)
+        return problem.setup.result(problem.f, outcome)
 
     def _for_points(self, landmarks) -> Fitter:
         """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
@@ -433,7 +433,7 @@ class Fitter:
                     # the feature points as the worker took them (its input was valid, so no checks again)
                     setup = self._for_points(items[i][0]).setup()
                     f = _real_array(items[i][0], "landmarks")[setup.point_indices]
-                    results[i] = setup.result(f, outcome.image_size, outcome)
+                    results[i] = setup.result(f, outcome)
         if bad:
             k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
             raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
@@ -480,10 +480,10 @@ class Fitter:
         return Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
                              self.experiment.lambda_floor, rho, lam_a, self._preferred_against)
 
-    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
+    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> FitState:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
         caller set them); ``checked=False``: without standard errors and plausibility checks (a fit
-        whose result is not made); ``normal``: keep their normal equations (``_Outcome.normal``)."""
+        whose result is not made); ``normal``: keep their normal equations (``FitState.normal``)."""
         numeric: list[str] = []
         se = matrices = None
         with checks.numeric_warnings(numeric):
@@ -501,9 +501,10 @@ class Fitter:
                                              rho=problem.rho, contour=problem.setup.contour)
         if checked and not any(w.code == "non_finite" for w in warns):
             warns += checks.plausibility_checks(problem.setup, state.p, flips, problem.f, problem.rho)
-        return _Outcome(state.p, state.camera, state.model_points, proj, mse, g_value, flips, flips_w,
-                        tuple(state.history), state.iterations, converged, tuple(warns), state.lambda_used,
-                        problem.image_size, time.perf_counter() - t_start, se, matrices if normal else None)
+        return replace(state, projected=proj, mse=mse, prior=g_value, e_flip=flips, e_flipw=flips_w,
+                       converged=converged, warnings=tuple(warns),
+                       image_size=problem.image_size, time_s=time.perf_counter() - t_start, standard_errors=se,
+                       normal=matrices if normal else None)
 
     def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
         """A fit of Eq. 10 that ended folded, refitted with an estimated camera (a warm-started fit
@@ -571,29 +572,6 @@ class Fitters:
         return fitter.fit(landmarks, image_size=image_size, initial=initial, fixed_shape=fixed_shape)
 
 
-class _Outcome(NamedTuple):
-    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the rest
-    is the Fitter's); what a fit_many worker sends back."""
-
-    p: np.ndarray
-    camera: Camera
-    model_points: np.ndarray
-    projected: np.ndarray
-    mse: float
-    prior: float
-    e_flip: int
-    e_flipw: float
-    history: tuple
-    iterations: int
-    converged: bool
-    warnings: tuple
-    lambda_used: float
-    image_size: tuple[int, int] | None
-    time_s: float
-    standard_errors: np.ndarray | None = None
-    normal: NormalMatrices | None = None
-
-
 def _measures(pb: Problem, state: FitState) -> tuple:
     """``(projected, mse, (g, e_flip, e_flipw))`` of a procedure's state: the projected landmarks
     ``state.camera.project(state.model_points)`` (every method), ``mse_px2`` their mean squared
@@ -619,9 +597,9 @@ def _warm_up(fitter: Fitter) -> None:
         fitter.fit(f, image_size=(640, 480))
 
 
-def _fit_one(fitter: Fitter, item: tuple) -> _Outcome | InputError:
-    """The :class:`_Outcome` of fitting one fit_many item ``(landmarks, image_size)`` (BLAS threads as
-    the worker set them); a bad input's InputError, for the caller to raise."""
+def _fit_one(fitter: Fitter, item: tuple) -> FitState | InputError:
+    """The measured :class:`~candidefit.fit.procedures.FitState` of fitting one fit_many item
+    ``(landmarks, image_size)`` (BLAS threads as the worker set them); a bad input's InputError."""
     landmarks, image_size = item
     t_start = time.perf_counter()
     try:

@@ -244,7 +244,7 @@ class _Start(NamedTuple):
 
     def result(self) -> FitResult:
         """The FitResult of the fit (as ``Fitter.fit`` makes it)."""
-        return self.problem.setup.result(self.problem.f, self.outcome.image_size, self.outcome)
+        return self.problem.setup.result(self.problem.f, self.outcome)
 
 
 def _solve(fitter: Fitter, problem, checked: bool = True) -> _Start:

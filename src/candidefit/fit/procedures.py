@@ -80,8 +80,9 @@ class Problem:
 class FitState:
     """What a procedure found: the camera, the parameters ``p``, the feature points'
     ``model_points`` and ``correspondences``, the cost ``history`` (the start first), the iteration
-    count, convergence, the prior weight ``lambda_used`` (after a λ_t continuation) and what the
-    procedure itself found wrong (``warnings``).
+    count, convergence, the prior weight ``lambda_used`` (after a λ_t continuation) and the
+    ``warnings``; then what ``Fitter._solve`` measured of it, what its FitResult is made of (the
+    ``normal`` equations of the standard errors only when asked for; a fit_many worker sends it back).
     """
 
     camera: Any
@@ -93,6 +94,15 @@ class FitState:
     converged: bool
     lambda_used: float
     warnings: tuple = ()  # of FitWarning
+    projected: Any = None  # (n, 2), once measured
+    mse: float = math.nan
+    prior: float = math.nan
+    e_flip: int = 0
+    e_flipw: float = math.nan
+    image_size: tuple[int, int] | None = None
+    time_s: float = math.nan
+    standard_errors: np.ndarray | None = None
+    normal: Any = None
 
 
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:

@@ -23,7 +23,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.outline import jaw_outline_edges
 
 if TYPE_CHECKING:
-    from candidefit.fit.fitter import _Outcome
+    from candidefit.fit.procedures import FitState
 
 __all__ = [
     "FitSetup",
@@ -120,9 +120,9 @@ class FitSetup:
             animation_subsets=self.animation_split.subsets)
         return name, indices, typical_ranges(self.model)
 
-    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
+    def result(self, f: np.ndarray, out: FitState) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
-        that computed ``out``."""
+        that measured ``out`` (``Fitter._solve``)."""
         ks, p, mse, se, model, options = self.n_shape, out.p, out.mse, out.standard_errors, self.model, self.options
         name, indices, ranges = self._result_parts
         ids = model.shape_unit_ids + model.animation_unit_ids
@@ -131,7 +131,7 @@ class FitSetup:
                                              undetermined=lost)
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
-            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
+            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=tuple(out.history),
             iterations=out.iterations, converged=out.converged, time_s=out.time_s,
             lambda_t=options.lambda_t if self.method.prior else 0.0, lambda_t_effective=out.lambda_used,
             lambda_c=options.lambda_c, contour=options.contour)
@@ -143,7 +143,7 @@ class FitSetup:
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy(), rigid_points=rigid)
         result = FitResult(method=name, camera=out.camera, parameters=parameters, diagnostics=diagnostics,
-                           mesh=mesh, warnings=out.warnings, image_size=image_size,
+                           mesh=mesh, warnings=out.warnings, image_size=out.image_size,
                            focal_length=options.focal_length, options=options)
         return with_head_pose(result)
 
