@@ -24,10 +24,6 @@ __all__ = [
 #: ``(idx, ov, E, allowed, v_bar_o, basis_o)``, see :func:`projected_outline`.
 ContourCandidates = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
-# ------------------------------------------------------------------------------------------
-# Correspondences: model points X_k = (1 − t_k)·v[i0_k] + t_k·v[i1_k]
-# ------------------------------------------------------------------------------------------
-
 @dataclass
 class _Corr:
     i0: np.ndarray

@@ -583,10 +583,6 @@ def _measures(pb: Problem, state: FitState) -> tuple:
     return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
 
 
-# ------------------------------------------------------------------------------------------
-# fit_many's workers
-# ------------------------------------------------------------------------------------------
-
 def _warm_up(fitter: Fitter) -> None:
     """The warm-up of :meth:`Fitter.start_workers`: one fit of the mean face seen from the front in
     640 x 480 (a face the scheme cannot fit is skipped)."""

@@ -124,10 +124,6 @@ class TopologyPrior:
         return self.term("normals").value(*self.edges(p))
 
 
-# ------------------------------------------------------------------------------------------
-# The prior terms the solver can use (FitOptions.prior)
-# ------------------------------------------------------------------------------------------
-
 def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
     """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""
     c = np.cross(e1, e2)

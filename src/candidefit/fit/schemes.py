@@ -36,10 +36,6 @@ __all__ = [
     "check_scheme_vertices",
 ]
 
-# ------------------------------------------------------------------------------------------
-# Schemes
-# ------------------------------------------------------------------------------------------
-
 @dataclass(frozen=True, eq=False, init=False)
 class LandmarkScheme:
     """Which feature points of a landmark file correspond to which CANDIDE-3 vertices.

@@ -31,10 +31,6 @@ __all__ = [
     "block_columns",
 ]
 
-# ------------------------------------------------------------------------------------------
-# Precomputation for a (model, scheme, method) combination
-# ------------------------------------------------------------------------------------------
-
 @dataclass(frozen=True, eq=False)
 class FitSetup:
     """What a fit needs that depends only on the model, the scheme and the options (made once per
@@ -224,10 +220,6 @@ def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
     cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
     return cols, ptr
 
-
-# ------------------------------------------------------------------------------------------
-# Camera initialisation
-# ------------------------------------------------------------------------------------------
 
 def _spans_3d(points: np.ndarray) -> bool:
     """Whether points (n, 3) span 3D: smallest singular value of the centred set above 1e-6

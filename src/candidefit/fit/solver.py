@@ -37,10 +37,6 @@ _MU_MIN = 1e-9
 _MAX_TRIES = 8
 
 
-# ------------------------------------------------------------------------------------------
-# Least squares (Eq. 10), block by block
-# ------------------------------------------------------------------------------------------
-
 class _Solver:
     """Minimises Eq. 10 (plus the ridge ``Σ_j ρ_j·p_j²``, ``ridge`` = ρ per free parameter, e.g. the
     shape ridge ``λ_s·d_j²``; methods with a prior only): each outer
