@@ -53,7 +53,7 @@ def test_muct68_pairs_count_unique_and_contour_flags(model):
     # no pupil, no point between the lips, no inner-brow top/bottom
     for p in (31, 36, 66, 17, 19, 23, 25):
         assert s.vertex_of(p) is None
-    assert get_scheme("muct68").equals(s) and get_scheme("MUCT").equals(s)
+    assert get_scheme("muct68") == s and get_scheme("MUCT") == s
 
 
 def test_muct68_table_is_mirror_symmetric(model):

@@ -33,14 +33,14 @@ def test_normals_of_a_known_triangle():
 
 
 def test_prior_zero_at_neutral_and_batch(model, prior):
-    assert prior.value(np.zeros(79)) == pytest.approx(0.0, abs=1e-24)
+    assert prior.measures(np.zeros(79))[0] == pytest.approx(0.0, abs=1e-24)
     rng = np.random.default_rng(0)
     P = rng.normal(0, 0.05, (4, 79))
     V = model.vertices + (P @ np.hstack([model.S, model.A]).T).reshape(4, -1, 3)
     batch = topology_prior(V, model.vertices, model.triangles)
     assert batch.shape == (4,)
     for k in range(4):
-        assert batch[k] == pytest.approx(prior.value(P[k]), rel=1e-12)
+        assert batch[k] == pytest.approx(prior.measures(P[k])[0], rel=1e-12)
 
 
 def _normal_equations(solver):
@@ -102,7 +102,7 @@ def test_solver_prior_block_is_the_finite_difference_jacobian(model, name):
 def test_normals_term_is_eq9(model, prior):
     term = _term("normals", model.vertices, model.triangles)
     p = np.random.default_rng(4).normal(0, 0.1, 79)
-    assert term.value(*prior.edges(p)) == pytest.approx(prior.value(p), rel=1e-12)
+    assert term.value(*prior.edges(p)) == pytest.approx(prior.measures(p)[0], rel=1e-12)
     assert term.n_flipped(*prior.edges(p)) == prior.measures(p)[1]
 
 

@@ -283,10 +283,8 @@ class Fitter:
     def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
                  options: FitOptions | None = None, *, experiment: Experiment | None = None, **overrides):
         model = given_model(model)
-        if not isinstance(scheme, LandmarkScheme):
-            scheme = get_scheme(scheme, model)
         self.model = model
-        self.scheme = scheme
+        self.scheme = get_scheme(scheme, model)
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
@@ -550,8 +548,7 @@ class Fitters:
     def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None, *,
             experiment: Experiment | None = None, **overrides) -> Fitter:
         """The Fitter of ``scheme``, ``options`` with ``overrides`` and ``experiment`` (see :class:`Fitter`)."""
-        if not isinstance(scheme, LandmarkScheme):
-            scheme = get_scheme(scheme, self.model)
+        scheme = get_scheme(scheme, self.model)
         opts = merge_options(options, overrides)
         experiment = experiment if experiment is not None else self.experiment
         key = (scheme, opts, experiment)  # a scheme hashes and compares by its content (its fingerprint)

@@ -75,11 +75,6 @@ class Method:
     action_units: ActionUnits = "estimable"
     procedure: Procedure = "alternating"
 
-    @property
-    def joint(self) -> bool:
-        """Ahlberg's two stages (everything, then the shape fixed) instead of subsets in turn."""
-        return self.procedure != "alternating"
-
 
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("A", "weak", False, False, "estimable", "linear"),

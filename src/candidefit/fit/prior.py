@@ -119,10 +119,6 @@ class TopologyPrior:
         compiled :func:`candidefit.fit.kernels.fold_measures`)."""
         return fold_measures(*self.edges(p), self.n_bar)
 
-    def value(self, p: np.ndarray) -> float:
-        """``g`` at parameters ``p`` (Eq. 9)."""
-        return self.term("normals").value(*self.edges(p))
-
 
 def unit_normals_from_edges(e1: np.ndarray, e2: np.ndarray):
     """``n = c/‖c‖`` with ``c = e1 × e2``; returns ``(n (T, 3), ‖c‖ (T,))``."""

@@ -191,14 +191,10 @@ class LandmarkScheme:
             arrays += [self.edge_vertices, self.edge_t]
         return fingerprint_of(arrays, ((self.name,), self.point_names))
 
-    def equals(self, other: LandmarkScheme) -> bool:
-        """Whether ``other`` is a scheme with the same :attr:`fingerprint`."""
-        return isinstance(other, LandmarkScheme) and (self is other or self.fingerprint == other.fingerprint)
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, LandmarkScheme):
             return NotImplemented
-        return self.equals(other)
+        return self is other or self.fingerprint == other.fingerprint
 
     def __hash__(self) -> int:
         return int(self.fingerprint[:16], 16)

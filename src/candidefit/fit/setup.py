@@ -173,8 +173,8 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     candidates: list[np.ndarray]  # the blocks before the empty ones are dropped
     if method.subsets:
         candidates = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
-    else:  # one block; Ahlberg's (joint) then the action parameters with the shape fixed
-        candidates = [np.concatenate([est_s, est_a])] + ([est_a] if method.joint else [])
+    else:  # one block; Ahlberg's (joint, linear) then the action parameters with the shape fixed
+        candidates = [np.concatenate([est_s, est_a])] + ([est_a] if method.procedure != "alternating" else [])
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
     blocks = tuple(b.astype(np.int64) for b in candidates if b.size)
