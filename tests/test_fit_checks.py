@@ -189,7 +189,7 @@ def test_a_folded_fit_is_refitted_without_the_fold_and_warned_if_it_stays(model,
     face = generate_faces(model, sch, 18, seed=0)[17]
     fitter = Fitter(model, sch, contour=face.contour)
     assert fitter.fit(face.landmarks, image_size=face.image_size).diagnostics.e_flip == 0
-    monkeypatch.setattr(Fitter, "_unfold", lambda self, problem, state, measured: (state, measured))
+    monkeypatch.setattr(Fitter, "_unfold", lambda self, problem, state: state)
     r = fitter.fit(face.landmarks, image_size=face.image_size)
     assert r.diagnostics.e_flip == 1
     assert r.warnings == ("mesh_folded: 1 triangle of the fitted mesh turned by more than 90° (folded): a "

@@ -485,26 +485,22 @@ class Fitter:
         numeric: list[str] = []
         se = matrices = None
         with checks.numeric_warnings(numeric):
-            state = self._run(problem)
-            measured = _measures(problem, state)
-            if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
-                state, measured = self._unfold(problem, state, measured)
+            state = _measured(problem, self._run(problem))
+            if state.e_flip > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
+                state = self._unfold(problem, state)
             if checked:  # the standard errors count a held shape (tracking, fit_person's refits) as estimated
                 held = not np.any(problem.setup.free < problem.setup.n_shape)
                 with_shape = replace(problem, setup=self.setup()) if held else problem
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
-        proj, mse, (g_value, flips, flips_w) = measured
-        warns, converged = checks.fit_checks(state, problem.f, proj, mse, problem.image_size, numeric,
-                                             rho=problem.rho, contour=problem.setup.contour)
+        warns, converged = checks.fit_checks(state, problem.f, state.projected, state.mse, problem.image_size,
+                                             numeric, rho=problem.rho, contour=problem.setup.contour)
         if checked and not any(w.code == "non_finite" for w in warns):
-            warns += checks.plausibility_checks(problem.setup, state.p, flips, problem.f, problem.rho)
-        return replace(state, projected=proj, mse=mse, prior=g_value, e_flip=flips, e_flipw=flips_w,
-                       converged=converged, warnings=tuple(warns),
-                       image_size=problem.image_size, time_s=time.perf_counter() - t_start, standard_errors=se,
-                       normal=matrices if normal else None)
+            warns += checks.plausibility_checks(problem.setup, state.p, state.e_flip, problem.f, problem.rho)
+        return replace(state, converged=converged, warnings=tuple(warns), image_size=problem.image_size,
+                       time_s=time.perf_counter() - t_start, standard_errors=se, normal=matrices if normal else None)
 
-    def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
+    def _unfold(self, problem: Problem, state: FitState) -> FitState:
         """A fit of Eq. 10 that ended folded, refitted with an estimated camera (a warm-started fit
         first from its warm start with the fold hinge of each weight of :data:`UNFOLD_HINGE_WEIGHTS`,
         then from the neutral expression by Eq. 9 alone; every fit then from the neutral expression
@@ -516,19 +512,18 @@ class Fitter:
         warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
         if not self._hinges:
             self._hinges = [problem.setup.prior.term("normals-hinge", hinge_weight=w) for w in UNFOLD_HINGE_WEIGHTS]
-        best, iterations = (state, measured), state.iterations
+        best, iterations = state, state.iterations
         starts = ([(problem.p0, h) for h in self._hinges] + [(p0, problem.term)] if warm else []) + [
             (p0, h) for h in self._hinges]
         for start, term in starts:
             again = replace(problem, p0=start, camera0=None, term=term)
-            state2 = self._run(again)
-            measured2 = _measures(again, state2)
-            iterations += state2.iterations
-            if measured2[2][1] < best[1][2][1] and measured2[1] <= UNFOLD_MAX_MSE_RATIO * measured[1]:
-                best = (state2, measured2)
-            if best[1][2][1] == 0:
+            refit = _measured(again, self._run(again))
+            iterations += refit.iterations
+            if refit.e_flip < best.e_flip and refit.mse <= UNFOLD_MAX_MSE_RATIO * state.mse:
+                best = refit
+            if best.e_flip == 0:
                 break
-        return replace(best[0], iterations=iterations), best[1]  # the refit's costs
+        return replace(best, iterations=iterations)  # the refit's costs
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure (the tests replace it to inject failures)."""
@@ -569,15 +564,15 @@ class Fitters:
         return fitter.fit(landmarks, image_size=image_size, initial=initial, fixed_shape=fixed_shape)
 
 
-def _measures(pb: Problem, state: FitState) -> tuple:
-    """``(projected, mse, (g, e_flip, e_flipw))`` of a procedure's state: the projected landmarks
-    ``state.camera.project(state.model_points)`` (every method), ``mse_px2`` their mean squared
-    distance to the feature points, ``g(T̂)`` (Eq. 9) and the fold counts."""
+def _measured(pb: Problem, state: FitState) -> FitState:
+    """A procedure's ``state`` with its projected landmarks ``state.camera.project(state.model_points)``
+    (every method), ``mse`` their mean squared distance to the feature points, ``g(T̂)`` (Eq. 9) and
+    the fold counts."""
     proj = state.camera.project(state.model_points)
     d = proj - pb.f
     mse = float(np.add.reduce(np.add.reduce(d * d, axis=1))) / len(d)  # np.mean(np.sum(..)), the same digits
-    p = state.p
-    return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
+    g, flips, flips_w = pb.setup.prior.measures(state.p) if np.isfinite(state.p).all() else (math.nan, 0, math.nan)
+    return replace(state, projected=proj, mse=mse, prior=g, e_flip=flips, e_flipw=flips_w)
 
 
 def _warm_up(fitter: Fitter) -> None:
