@@ -260,24 +260,10 @@ def _thread_controller(n_modules: int):
 
 class Fitter:
     """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10), the setup
-    computed once (shared with equal Fitters: :func:`shared_precomputation`).
-
-    Parameters
-    ----------
-    model : CandideModel, optional
-        Default: :func:`candidefit.model.lookup.load_model`.
-    scheme : str or LandmarkScheme
-        A scheme name, a CSV path, or a scheme object.
-    options : FitOptions, optional
-    experiment : Experiment, optional
-        Research settings of the evaluation's studies (not user options).
-    **overrides
-        Fields of :class:`FitOptions` overriding ``options`` (e.g. ``method="A6-WP"``).
-
-    Raises
-    ------
-    InputError
-        A bad ``model``, ``scheme`` or option (``param`` names it).
+    computed once (shared with equal Fitters: :func:`shared_precomputation`). ``model``, ``scheme``,
+    ``options`` and the option ``**overrides`` as :func:`candidefit.fit.fitting.fit_landmarks` takes
+    them; ``experiment``: research settings of the evaluation's studies (not user options).
+    InputError for a bad model, scheme or option (``param`` names it).
     """
 
     def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
