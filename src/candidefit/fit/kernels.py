@@ -183,9 +183,7 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
     (a triangle's rows of J kept by component, ``J0, J1, J2``, contiguous over its parameters)."""
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
     n = np.empty(3)
-    m_max = 0
-    for q in range(tri.size):
-        m_max = max(m_max, ptr[q + 1] - ptr[q])
+    m_max = np.max(ptr[1:] - ptr[:-1]) if tri.size else 0
     J0 = np.empty(m_max)
     J1 = np.empty(m_max)
     J2 = np.empty(m_max)
@@ -414,10 +412,7 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
     X, B, rcols, rn = pts
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
     n = X.shape[0]
-    finite = True
-    for j in range(dp.size):
-        if not math.isfinite(dp[j]):
-            finite = False
+    finite = np.isfinite(dp).all()
     X_new = np.empty((n, 3))
     for i in range(n):
         for a in range(3):
@@ -550,8 +545,7 @@ def _trial_step(H, g, mu, blocks, nc, state, with_prior):  # pragma: no cover - 
     X_new, e1n, e2n, value = _stepped_state(pts, dp, e1, e2, prior, with_prior)
     if outline[0].shape[0] > 0:
         pn = p.copy()
-        for j in range(free.size):
-            pn[free[j]] += dp[j]
+        pn[free] = p[free] + dp
         outline_new = _outline_points(outline, pn)
     else:
         outline_new = np.empty((0, 3))
@@ -571,10 +565,7 @@ def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no c
     pts, e1, e2, prior, p, free, _ = state
     H, g, cost = _normal_equations(lin, pts, f, nc, lam, e1, e2, prior)
     if ridge.size:
-        pf = np.empty(free.size)
-        for j in range(free.size):
-            pf[j] = p[free[j]]
-        cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge)
+        cost += _shape_ridge_normal_equations(H, g, nc, p[free], ridge)
     delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, mu, blocks, nc, state, lam != 0.0)
     return H, g, cost, delta, X_new, e1n, e2n, value, outline_new
 
