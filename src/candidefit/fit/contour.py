@@ -24,6 +24,7 @@ __all__ = [
 #: ``(idx, ov, E, allowed, v_bar_o, basis_o)``, see :func:`projected_outline`.
 ContourCandidates = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
+
 @dataclass
 class _Corr:
     i0: np.ndarray

@@ -49,6 +49,7 @@ UNFOLD_HINGE_WEIGHTS = (100.0, 1000.0)
 #: A refit is kept only if its landmark error (mean squared) is at most this times the folded fit's.
 UNFOLD_MAX_MSE_RATIO = 2.5
 
+
 def _real_array(value, name: str) -> np.ndarray:
     """``value`` as a float array (a copy) of floats or integers of 16 bits or more, else InputError naming ``name``."""
     try:

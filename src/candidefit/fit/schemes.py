@@ -36,6 +36,7 @@ __all__ = [
     "check_scheme_vertices",
 ]
 
+
 @dataclass(frozen=True, eq=False, init=False)
 class LandmarkScheme:
     """Which feature points of a landmark file correspond to which CANDIDE-3 vertices.

@@ -31,6 +31,7 @@ __all__ = [
     "block_columns",
 ]
 
+
 @dataclass(frozen=True, eq=False)
 class FitSetup:
     """What a fit needs that depends only on the model, the scheme and the options (made once per
