@@ -48,8 +48,8 @@ def test_weights_are_lambda_times_squared_displacements_on_the_faps(model):
     assert held.setup.free.size < pb.setup.free.size
     np.testing.assert_allclose(held.ridge_weights(), _fap_weights(model, held, _lam(f, 100.0))[0], rtol=1e-13)
     _, _, both = _problem(model, Experiment(lambda_a=100.0, lambda_s=50.0))
-    np.testing.assert_allclose(both.ridge_weights(), want + both.lambda_s * both.setup.shape_ridge_weights,
-                               rtol=1e-13)
+    shape = np.where(both.setup.free < model.n_shape_units, both.setup.ridge_scale, 0.0)
+    np.testing.assert_allclose(both.ridge_weights(), want + both.lambda_s * shape, rtol=1e-13)
     _, _, pb0 = _problem(model, None)
     assert pb0.lambda_a == 0.0 and pb0.ridge_weights() is None
 

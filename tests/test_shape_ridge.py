@@ -14,13 +14,12 @@ def _d2(model):
 
 
 def test_setup_weights_are_the_squared_displacements(model):
-    """FitSetup.shape_ridge_weights = d_j² on the free shape parameters, 0 on the action parameters."""
+    """FitSetup.ridge_scale = d_j² of the free parameters (the shape ridge's weights on the shape units)."""
     ks = model.n_shape_units
     setup = Fitter(model, "muct68").setup()
     free = setup.free
-    w = setup.shape_ridge_weights
-    np.testing.assert_allclose(w[free < ks], _d2(model)[free[free < ks]], rtol=1e-14)
-    assert np.array_equal(w[free >= ks], np.zeros(np.count_nonzero(free >= ks)))
+    np.testing.assert_allclose(setup.ridge_scale[free < ks], _d2(model)[free[free < ks]], rtol=1e-14)
+    assert setup.ridge_scale.shape == free.shape and (setup.ridge_scale > 0).all()  # (0 off the shape: below)
 
 
 def test_solver_ridge_is_its_finite_difference_gradient(model):

@@ -19,7 +19,7 @@ from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
-from candidefit.fit.setup import FitSetup, block_columns, ridge_weights
+from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver
 from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
@@ -69,11 +69,11 @@ class Problem:
     def ridge_weights(self) -> np.ndarray | None:
         """``ρ_j`` of the ridge ``Σ_j ρ_j·p_j²`` per free parameter of the setup: the shape ridge's
         ``λ_s·d_j²`` plus the action preference's ``λ_a·d_j²`` (None: neither)."""
-        w = self.lambda_s * self.setup.shape_ridge_weights if self.lambda_s else None
+        free = self.setup.free
+        w = np.where(free < self.setup.n_shape, self.lambda_s, 0.0)
         if self.lambda_a and self.preferred_against is not None:
-            a = self.lambda_a * ridge_weights(self.setup.basis, self.setup.free, self.preferred_against)
-            w = a if w is None else w + a
-        return w
+            w = np.where(self.preferred_against[free], self.lambda_a, w)  # action units only
+        return w * self.setup.ridge_scale if w.any() else None
 
 
 @dataclass

@@ -37,8 +37,9 @@ class FitSetup:
     """What a fit needs that depends only on the model, the scheme and the options (made once per
     Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
     parameters estimated together (``block_local``: as positions in ``free``), the scheme's pairs
-    after the contour treatment, the jaw ``outline_edges``, and the kernels' precomputation
-    (keyword-only fields); :meth:`result` makes a fit's :class:`FitResult`.
+    after the contour treatment, the jaw ``outline_edges``, ``ridge_scale`` ``d_j²`` (the largest
+    squared vertex displacement of each free parameter, the ridges' unit), and the kernels'
+    precomputation (keyword-only fields); :meth:`result` makes a fit's :class:`FitResult`.
     """
 
     model: CandideModel
@@ -63,7 +64,7 @@ class FitSetup:
     basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     free_basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     outline_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
-    shape_ridge_weights: np.ndarray = field(kw_only=True)
+    ridge_scale: np.ndarray = field(kw_only=True)
     block_columns: dict = field(kw_only=True, default_factory=dict)
     edge_vertices: np.ndarray = field(kw_only=True)
     edge_t: np.ndarray = field(kw_only=True)
@@ -198,16 +199,8 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                     outline_columns=vertex_columns(on_outline[5]),
-                    shape_ridge_weights=ridge_weights(basis, free, np.arange(basis.shape[2]) < ks),
+                    ridge_scale=np.max(np.sum(free_basis ** 2, axis=1), axis=0),
                     edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t, options=options)
-
-
-def ridge_weights(basis: np.ndarray, free: np.ndarray, chosen: np.ndarray) -> np.ndarray:
-    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free parameters where ``chosen`` (a mask over every
-    parameter) is set, 0 for the others: the weights of a ridge ``λ·Σ_j (d_j·p_j)²`` (the shape
-    ridge, the action preference of :class:`~candidefit.fit.options.Experiment`)."""
-    d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
-    return np.ascontiguousarray(np.where(chosen[free], d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
