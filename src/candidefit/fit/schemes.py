@@ -360,9 +360,7 @@ _MEDIAPIPE_CONTOUR = (127, 136, 152, 176, 356, 365, 400)
 _MEDIAPIPE_IRIS_FIRST = 468
 #: The iris points between two eyeball vertices (Face Mesh point: (second vertex, t)): the nose-side
 #: rim point at the iris centre's height, 0.27 of the way up the eyeball square's inner edge
-#: (MediaPipe's canonical model aligned to CANDIDE-3: the iris centre at y 0.138, the square's
-#: inner-bottom vertex at 0.115, inner-top at 0.200). At the inner-bottom vertex itself the fit
-#: lifted the square into the upper lid and folded the lid triangles on the videos.
+#: (docs/research/landmarks.md, "The mediapipe478 table").
 _MEDIAPIPE_EDGES: dict[int, tuple[int, float]] = {469: (73, 0.27), 476: (71, 0.27)}
 
 

@@ -26,8 +26,7 @@ __all__ = ["TIE_CORRELATION", "AUVS_KEPT", "UnitTies", "unit_ties"]
 #: tied into the earlier AUV (a named unit).
 TIE_CORRELATION = 0.9
 #: Schemes whose AUVs are never tied, only their FAPs: tying AUV7 and AUV10 into AUV6 folds
-#: MediaPipe's lids (image_0010.png; 328 of the Wolfgang clip's 472 frames, against 144 untied:
-#: docs/research/unit_semantics.md).
+#: MediaPipe's lids (docs/research/unit_semantics.md).
 AUVS_KEPT = ("mediapipe468", "mediapipe478")
 _SIDES = (("_l_", "_r_"), ("_lm", "_rm"))
 
