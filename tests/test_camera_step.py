@@ -6,16 +6,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from candidefit.fit import camera_step as step
 from candidefit.fit.camera_step import degeneracy, initial_camera
-from candidefit.geometry.cameras import CAMERAS, PinholeCamera, ProjectiveCamera, reprojection_rmse
+from candidefit.geometry.cameras import (
+    CAMERAS,
+    PinholeCamera,
+    ProjectiveCamera,
+    WeakPerspectiveCamera,
+    reprojection_rmse,
+)
 from test_cameras import CAMERA_IDS, FRONTAL_RVEC, cameras, exact_points, head_points
 
 
 def test_every_camera_kind_has_its_fitting_side():
-    for table in (step._START, step._DEGENERACY, step._OWN_POSE):
-        assert set(table) == set(CAMERAS.values())
-    assert [k for k, own in step._OWN_POSE.items() if own] == [PinholeCamera]
+    """initial_camera, degeneracy and the head pose dispatch on these three classes (the pinhole camera
+    is its own pose): a new camera kind must be added there."""
+    assert set(CAMERAS.values()) == {WeakPerspectiveCamera, PinholeCamera, ProjectiveCamera}
 
 
 @pytest.mark.parametrize("cam", cameras(), ids=CAMERA_IDS)

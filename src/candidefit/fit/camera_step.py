@@ -155,17 +155,6 @@ class FitPose:
         return cls.of(PinholeCamera.from_dict(d), se, d.get("anisotropy"))
 
 
-def _pose_focal(result: FitResult, landmarks: np.ndarray) -> tuple[float, tuple[float, float]]:
-    """Focal length and principal point of the lifted pose: the given focal length or
-    ``max(width, height)`` (about 53°), the image centre; without an image a face filling about
-    a quarter of the frame, centred."""
-    if result.image_size is not None:
-        w, h = result.image_size
-        return result.focal_length or float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)
-    pp = tuple(float(v) for v in landmarks.mean(axis=0))
-    return result.focal_length or 4.0 * float(np.ptp(landmarks, axis=0).max()), pp  # type: ignore[return-value]
-
-
 def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, str | None]:
     """The pose camera itself, or the scaled-orthographic pose of ``mesh.rigid_points`` (their
     finite rows; else the fitted model points) seen at the feature points, or why there is none."""
@@ -180,7 +169,12 @@ def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, s
         return None, "the fit is not finite"
     keep = np.all(np.isfinite(X), axis=1)
     X, x = X[keep], x[keep]
-    f, pp = _pose_focal(result, x)
+    if result.image_size is not None:  # the given focal length or max(width, height) (about 53°), the image centre
+        w, h = result.image_size
+        f, pp = result.focal_length or float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)
+    else:  # without an image: a face filling about a quarter of the frame, centred
+        cx, cy = x.mean(axis=0)
+        f, pp = result.focal_length or 4.0 * float(np.ptp(x, axis=0).max()), (float(cx), float(cy))
     try:
         with numeric_warnings(numeric):
             pose = scaled_orthographic_pose(X, x, f, pp, frame=R_HEAD, se_factor=SE_INFLATION,

@@ -189,12 +189,14 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     outline = jaw_outline_edges(model)
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
+    X = scheme.pair_points(model.vertices)  # 3D: the smallest singular value above 1e-6 of the largest
+    sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False) if len(X) >= 4 else np.zeros(3)
     return FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                     contour, outline,
                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
                     contour_candidates=on_outline,
                     free_basis=free_basis,
-                    spans_3d=_spans_3d(scheme.pair_points(model.vertices)),
+                    spans_3d=bool(sv[2] > 1e-6 * sv[0]),
                     free_triangles=tri_free,
                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
@@ -213,12 +215,3 @@ def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
     np.cumsum([p.size for p in parts], out=ptr[1:])
     cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
     return cols, ptr
-
-
-def _spans_3d(points: np.ndarray) -> bool:
-    """Whether points (n, 3) span 3D: smallest singular value of the centred set above 1e-6
-    of the largest."""
-    if len(points) < 4:
-        return False
-    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    return bool(sv[2] > 1e-6 * sv[0])
