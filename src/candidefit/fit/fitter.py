@@ -10,9 +10,9 @@ import math
 import sys
 import time
 from collections.abc import Generator, Iterable
-from contextlib import closing, contextmanager, suppress
+from contextlib import closing, suppress
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,8 +24,8 @@ from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, count_hint, get_scheme
 from candidefit.fit.setup import FitSetup, prepare
 from candidefit.fit.ties import unit_ties
-from candidefit.fit.uncertainty import NormalMatrices, normal_matrices, standard_errors
-from candidefit.geometry.cameras import Camera, camera_class
+from candidefit.fit.uncertainty import normal_matrices, standard_errors
+from candidefit.geometry.cameras import camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 
@@ -48,6 +48,7 @@ REFERENCE_RADIUS_PX = 50.0
 UNFOLD_HINGE_WEIGHTS = (100.0, 1000.0)
 #: A refit is kept only if its landmark error (mean squared) is at most this times the folded fit's.
 UNFOLD_MAX_MSE_RATIO = 2.5
+
 
 def _real_array(value, name: str) -> np.ndarray:
     """``value`` as a float array (a copy) of floats or integers of 16 bits or more, else InputError naming ``name``."""
@@ -260,33 +261,17 @@ def _thread_controller(n_modules: int):
 
 class Fitter:
     """Fits CANDIDE-3 to 2D feature points with one method and one set of options (Eq. 10), the setup
-    computed once (shared with equal Fitters: :func:`shared_precomputation`).
-
-    Parameters
-    ----------
-    model : CandideModel, optional
-        Default: :func:`candidefit.model.lookup.load_model`.
-    scheme : str or LandmarkScheme
-        A scheme name, a CSV path, or a scheme object.
-    options : FitOptions, optional
-    experiment : Experiment, optional
-        Research settings of the evaluation's studies (not user options).
-    **overrides
-        Fields of :class:`FitOptions` overriding ``options`` (e.g. ``method="A6-WP"``).
-
-    Raises
-    ------
-    InputError
-        A bad ``model``, ``scheme`` or option (``param`` names it).
+    computed once (shared with equal Fitters: :func:`shared_precomputation`). ``model``, ``scheme``,
+    ``options`` and the option ``**overrides`` as :func:`candidefit.fit.fitting.fit_landmarks` takes
+    them; ``experiment``: research settings of the evaluation's studies (not user options).
+    InputError for a bad model, scheme or option (``param`` names it).
     """
 
     def __init__(self, model: CandideModel | None = None, scheme: str | LandmarkScheme = "ibug68",
                  options: FitOptions | None = None, *, experiment: Experiment | None = None, **overrides):
         model = given_model(model)
-        if not isinstance(scheme, LandmarkScheme):
-            scheme = get_scheme(scheme, model)
         self.model = model
-        self.scheme = scheme
+        self.scheme = get_scheme(scheme, model)
         self.options = merge_options(options, overrides)
         self.kind = self.options.camera_kind
         self.experiment = (experiment or Experiment()).validated()
@@ -304,18 +289,9 @@ class Fitter:
         state["_pool"], state["_restricted"] = None, {}  # the workers are this process's
         return state
 
-    @contextmanager
     def _one_blas_thread(self):
-        """A context holding BLAS to one thread during a fit, setting back what it changed."""
-        libs = _thread_controller(len(sys.modules)).lib_controllers
-        changed = [(lib, n) for lib in libs if (n := lib.get_num_threads()) not in (1, None)]
-        for lib, _ in changed:
-            lib.set_num_threads(1)
-        try:
-            yield
-        finally:
-            for lib, n in changed:
-                lib.set_num_threads(n)
+        """A context holding BLAS to one thread during a fit, setting back the caller's setting."""
+        return _thread_controller(len(sys.modules)).limit(limits=1)
 
     def setup(self, fixed_shape: bool = False) -> FitSetup:
         """The precomputed setup of the fits with the shape estimated (or held: ``fixed_shape``),
@@ -337,7 +313,7 @@ class Fitter:
         problem = fitter._problem(landmarks, image_size, initial, fixed_shape)
         with self._one_blas_thread():
             outcome = fitter._solve(problem, t_start)
-        return problem.setup.result(problem.f, outcome.image_size, outcome)
+        return problem.setup.result(problem.f, outcome)
 
     def _for_points(self, landmarks) -> Fitter:
         """This Fitter, or where paired points of ``landmarks`` are NaN (missing) the Fitter of its
@@ -412,39 +388,37 @@ class Fitter:
         CPUs with a UserWarning); raises the first bad input's InputError (``input K: ...``, K its
         0-based index), or CandidefitError when a worker died (the held workers are then closed).
         """
-        from candidefit.util.workers import WorkerPool, capped_jobs, chunk_size_for
+        from candidefit.util.workers import WorkerPool, capped_jobs
 
         _check_not_one_face(batch)
         jobs = None if jobs is None else capped_jobs(jobs)
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
-        n_jobs = pool.jobs if pool is not None else jobs or 1
         items = [item if isinstance(item, tuple) and len(item) == 2 else (item, None) for item in batch]
-        size = chunk_size_for(len(items), n_jobs)
-        chunks = [items[i:i + size] for i in range(0, len(items), size)]
         if pool is not None:
-            return self._collect(items, size, pool.map_chunks(_fit_chunk, chunks, chunk_size=1))
-        if n_jobs > 1 and len(chunks) > 1:  # workers for this call only
-            with WorkerPool(min(n_jobs, len(chunks)), state=self, what="a fit_many") as temporary:
-                return self._collect(items, size, temporary.map_chunks(_fit_chunk, chunks, chunk_size=1))
+            return self._collect(items, pool.map_chunks(_fit_one, items))
+        n_jobs = jobs or 1
+        if n_jobs > 1 and len(items) > 1:  # workers for this call only
+            with WorkerPool(min(n_jobs, len(items)), state=self, what="a fit_many") as temporary:
+                return self._collect(items, temporary.map_chunks(_fit_one, items))
         with self._one_blas_thread():
-            return self._collect(items, size, ((k, [_fit_chunk(self, chunk)]) for k, chunk in enumerate(chunks)))
+            return self._collect(items, ((i, [_fit_one(self, item)]) for i, item in enumerate(items)))
 
-    def _collect(self, items: list, size: int, parts: Generator) -> list[FitResult]:
-        """The results of fit_many's ``items`` in input order from ``parts``, ``(chunk number, [outcomes])``
-        of ``size`` items in any order (:func:`_fit_chunk`); the first bad input raised once all are in."""
+    def _collect(self, items: list, parts: Generator) -> list[FitResult]:
+        """The results of fit_many's ``items`` in input order from ``parts``, ``(start, [outcomes])``
+        in any order (:func:`_fit_one`); the first bad input raised once all are in."""
         results: list = [None] * len(items)
         bad: dict[int, InputError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
-            for k, (outcomes,) in chunks:
-                for i, outcome in enumerate(outcomes, start=k * size):
+            for start, outcomes in chunks:
+                for i, outcome in enumerate(outcomes, start=start):
                     if isinstance(outcome, InputError):
                         bad[i] = outcome
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
                     setup = self._for_points(items[i][0]).setup()
                     f = _real_array(items[i][0], "landmarks")[setup.point_indices]
-                    results[i] = setup.result(f, outcome.image_size, outcome)
+                    results[i] = setup.result(f, outcome)
         if bad:
             k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
             raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
@@ -491,32 +465,29 @@ class Fitter:
         return Problem(setup, f, options, self.kind, image_size, p0, camera0, lam, self.term, lam_s,
                              self.experiment.lambda_floor, rho, lam_a, self._preferred_against)
 
-    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> _Outcome:
+    def _solve(self, problem: Problem, t_start: float, checked: bool = True, normal: bool = False) -> FitState:
         """Run the procedure on a prepared problem and measure its solution (BLAS threads as the
         caller set them); ``checked=False``: without standard errors and plausibility checks (a fit
-        whose result is not made); ``normal``: keep their normal equations (``_Outcome.normal``)."""
+        whose result is not made); ``normal``: keep their normal equations (``FitState.normal``)."""
         numeric: list[str] = []
         se = matrices = None
         with checks.numeric_warnings(numeric):
-            state = self._run(problem)
-            measured = _measures(problem, state)
-            if measured[2][1] > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
-                state, measured = self._unfold(problem, state, measured)
+            state = _measured(problem, self._run(problem))
+            if state.e_flip > 0 and problem.lambda_t > 0 and self.options.prior == "normals":
+                state = self._unfold(problem, state)
             if checked:  # the standard errors count a held shape (tracking, fit_person's refits) as estimated
                 held = not np.any(problem.setup.free < problem.setup.n_shape)
                 with_shape = replace(problem, setup=self.setup()) if held else problem
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
-        proj, mse, (g_value, flips, flips_w) = measured
-        warns, converged = checks.fit_checks(state, problem.f, proj, mse, problem.image_size, numeric,
-                                             rho=problem.rho, contour=problem.setup.contour)
+        warns, converged = checks.fit_checks(state, problem.f, state.projected, state.mse, problem.image_size,
+                                             numeric, rho=problem.rho, contour=problem.setup.contour)
         if checked and not any(w.code == "non_finite" for w in warns):
-            warns += checks.plausibility_checks(problem.setup, state.p, flips, problem.f, problem.rho)
-        return _Outcome(state.p, state.camera, state.model_points, proj, mse, g_value, flips, flips_w,
-                        tuple(state.history), state.iterations, converged, tuple(warns), state.lambda_used,
-                        problem.image_size, time.perf_counter() - t_start, se, matrices if normal else None)
+            warns += checks.plausibility_checks(problem.setup, state.p, state.e_flip, problem.f, problem.rho)
+        return replace(state, converged=converged, warnings=tuple(warns), image_size=problem.image_size,
+                       time_s=time.perf_counter() - t_start, standard_errors=se, normal=matrices if normal else None)
 
-    def _unfold(self, problem: Problem, state: FitState, measured: tuple) -> tuple[FitState, tuple]:
+    def _unfold(self, problem: Problem, state: FitState) -> FitState:
         """A fit of Eq. 10 that ended folded, refitted with an estimated camera (a warm-started fit
         first from its warm start with the fold hinge of each weight of :data:`UNFOLD_HINGE_WEIGHTS`,
         then from the neutral expression by Eq. 9 alone; every fit then from the neutral expression
@@ -528,19 +499,18 @@ class Fitter:
         warm = problem.camera0 is not None or bool(np.any(p0 != problem.p0))
         if not self._hinges:
             self._hinges = [problem.setup.prior.term("normals-hinge", hinge_weight=w) for w in UNFOLD_HINGE_WEIGHTS]
-        best, iterations = (state, measured), state.iterations
+        best, iterations = state, state.iterations
         starts = ([(problem.p0, h) for h in self._hinges] + [(p0, problem.term)] if warm else []) + [
             (p0, h) for h in self._hinges]
         for start, term in starts:
             again = replace(problem, p0=start, camera0=None, term=term)
-            state2 = self._run(again)
-            measured2 = _measures(again, state2)
-            iterations += state2.iterations
-            if measured2[2][1] < best[1][2][1] and measured2[1] <= UNFOLD_MAX_MSE_RATIO * measured[1]:
-                best = (state2, measured2)
-            if best[1][2][1] == 0:
+            refit = _measured(again, self._run(again))
+            iterations += refit.iterations
+            if refit.e_flip < best.e_flip and refit.mse <= UNFOLD_MAX_MSE_RATIO * state.mse:
+                best = refit
+            if best.e_flip == 0:
                 break
-        return replace(best[0], iterations=iterations), best[1]  # the refit's costs
+        return replace(best, iterations=iterations)  # the refit's costs
 
     def _run(self, problem: Problem) -> FitState:
         """The method's procedure (the tests replace it to inject failures)."""
@@ -560,8 +530,7 @@ class Fitters:
     def get(self, scheme: str | LandmarkScheme = "ibug68", options: FitOptions | None = None, *,
             experiment: Experiment | None = None, **overrides) -> Fitter:
         """The Fitter of ``scheme``, ``options`` with ``overrides`` and ``experiment`` (see :class:`Fitter`)."""
-        if not isinstance(scheme, LandmarkScheme):
-            scheme = get_scheme(scheme, self.model)
+        scheme = get_scheme(scheme, self.model)
         opts = merge_options(options, overrides)
         experiment = experiment if experiment is not None else self.experiment
         key = (scheme, opts, experiment)  # a scheme hashes and compares by its content (its fingerprint)
@@ -582,43 +551,16 @@ class Fitters:
         return fitter.fit(landmarks, image_size=image_size, initial=initial, fixed_shape=fixed_shape)
 
 
-class _Outcome(NamedTuple):
-    """What one fit computed: the arrays and numbers its :class:`FitResult` is made of (the rest
-    is the Fitter's); what a fit_many worker sends back."""
-
-    p: np.ndarray
-    camera: Camera
-    model_points: np.ndarray
-    projected: np.ndarray
-    mse: float
-    prior: float
-    e_flip: int
-    e_flipw: float
-    history: tuple
-    iterations: int
-    converged: bool
-    warnings: tuple
-    lambda_used: float
-    image_size: tuple[int, int] | None
-    time_s: float
-    standard_errors: np.ndarray | None = None
-    normal: NormalMatrices | None = None
-
-
-def _measures(pb: Problem, state: FitState) -> tuple:
-    """``(projected, mse, (g, e_flip, e_flipw))`` of a procedure's state: the projected landmarks
-    ``state.camera.project(state.model_points)`` (every method), ``mse_px2`` their mean squared
-    distance to the feature points, ``g(T̂)`` (Eq. 9) and the fold counts."""
+def _measured(pb: Problem, state: FitState) -> FitState:
+    """A procedure's ``state`` with its projected landmarks ``state.camera.project(state.model_points)``
+    (every method), ``mse`` their mean squared distance to the feature points, ``g(T̂)`` (Eq. 9) and
+    the fold counts."""
     proj = state.camera.project(state.model_points)
     d = proj - pb.f
     mse = float(np.add.reduce(np.add.reduce(d * d, axis=1))) / len(d)  # np.mean(np.sum(..)), the same digits
-    p = state.p
-    return proj, mse, pb.setup.prior.measures(p) if np.isfinite(p).all() else (math.nan, 0, math.nan)
+    g, flips, flips_w = pb.setup.prior.measures(state.p) if np.isfinite(state.p).all() else (math.nan, 0, math.nan)
+    return replace(state, projected=proj, mse=mse, prior=g, e_flip=flips, e_flipw=flips_w)
 
-
-# ------------------------------------------------------------------------------------------
-# fit_many's workers
-# ------------------------------------------------------------------------------------------
 
 def _warm_up(fitter: Fitter) -> None:
     """The warm-up of :meth:`Fitter.start_workers`: one fit of the mean face seen from the front in
@@ -630,15 +572,13 @@ def _warm_up(fitter: Fitter) -> None:
         fitter.fit(f, image_size=(640, 480))
 
 
-def _fit_chunk(fitter: Fitter, items: list) -> list[_Outcome | InputError]:
-    """The :class:`_Outcome` of fitting each of a chunk of fit_many items ``(landmarks, image_size)``
-    (BLAS threads as the worker set them); a bad input's InputError, for the caller to raise."""
-    out: list[_Outcome | InputError] = []
-    for landmarks, image_size in items:
-        t_start = time.perf_counter()
-        try:
-            one = fitter._for_points(landmarks)
-            out.append(one._solve(one._problem(landmarks, image_size, None, None), t_start))
-        except InputError as exc:
-            out.append(exc)
-    return out
+def _fit_one(fitter: Fitter, item: tuple) -> FitState | InputError:
+    """The measured :class:`~candidefit.fit.procedures.FitState` of fitting one fit_many item
+    ``(landmarks, image_size)`` (BLAS threads as the worker set them); a bad input's InputError."""
+    landmarks, image_size = item
+    t_start = time.perf_counter()
+    try:
+        one = fitter._for_points(landmarks)
+        return one._solve(one._problem(landmarks, image_size, None, None), t_start)
+    except InputError as exc:
+        return exc

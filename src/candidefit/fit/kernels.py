@@ -29,7 +29,6 @@ __all__ = [
     "prior_value",
     "fold_measures",
     "shape_ridge_normal_equations",
-    "shape_ridge_value",
     "edges_at",
     "vertex_columns",
     "interpolate_rows",
@@ -160,28 +159,20 @@ def _prior_value(e1, e2, n_bar, w, w_h, cos0):  # pragma: no cover - compiled (t
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _fold_measures(e1, e2, n_bar):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``), ``e_flipw``
-    (their deformed areas) and the count of ``c_k·n̄_k < 0`` (``c = e1 × e2``,
-    :meth:`PriorTerm.n_flipped <candidefit.fit.prior.PriorTerm.n_flipped>`).
-    """
+    """Eq. 9 and the fold counts in one pass: ``g``, ``e_flip`` (``n̂_k·n̄_k < 0``) and ``e_flipw``
+    (their deformed areas)."""
+    n = np.empty(3)
     g = 0.0
     flips = 0
-    folded = 0
     area = 0.0
     for k in range(e1.shape[0]):
-        c0 = e1[k, 1] * e2[k, 2] - e1[k, 2] * e2[k, 1]
-        c1 = e1[k, 2] * e2[k, 0] - e1[k, 0] * e2[k, 2]
-        c2 = e1[k, 0] * e2[k, 1] - e1[k, 1] * e2[k, 0]
-        nrm = max(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 1e-300)
-        n0, n1, n2 = c0 / nrm, c1 / nrm, c2 / nrm
-        d0, d1, d2 = n0 - n_bar[k, 0], n1 - n_bar[k, 1], n2 - n_bar[k, 2]
+        nrm = _unit_normal(e1, e2, k, n)
+        d0, d1, d2 = n[0] - n_bar[k, 0], n[1] - n_bar[k, 1], n[2] - n_bar[k, 2]
         g += d0 * d0 + d1 * d1 + d2 * d2
-        if n0 * n_bar[k, 0] + n1 * n_bar[k, 1] + n2 * n_bar[k, 2] < 0.0:
+        if n[0] * n_bar[k, 0] + n[1] * n_bar[k, 1] + n[2] * n_bar[k, 2] < 0.0:
             flips += 1
             area += nrm
-        if c0 * n_bar[k, 0] + c1 * n_bar[k, 1] + c2 * n_bar[k, 2] < 0.0:
-            folded += 1
-    return g, flips, 0.5 * area, folded
+    return g, flips, 0.5 * area
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -192,9 +183,7 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
     (a triangle's rows of J kept by component, ``J0, J1, J2``, contiguous over its parameters)."""
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
     n = np.empty(3)
-    m_max = 0
-    for q in range(tri.size):
-        m_max = max(m_max, ptr[q + 1] - ptr[q])
+    m_max = np.max(ptr[1:] - ptr[:-1]) if tri.size else 0
     J0 = np.empty(m_max)
     J1 = np.empty(m_max)
     J2 = np.empty(m_max)
@@ -224,24 +213,14 @@ def _prior_normal_equations(H, g, off, lam, e1, e2, prior):  # pragma: no cover
             ndc = n0 * dc0 + n1 * dc1 + n2 * dc2
             dn0, dn1, dn2 = (dc0 - n0 * ndc) / nrm, (dc1 - n1 * ndc) / nrm, (dc2 - n2 * ndc) / nrm
             J0[a], J1[a], J2[a] = wk * dn0, wk * dn1, wk * dn2
-            if active:
-                Jh[a] = -w_h * (nb0 * dn0 + nb1 * dn1 + nb2 * dn2)
-        if active:
-            rh = w_h * h
-            for a in range(m):
-                ca = cc[a]
-                g[ca] += lam * (J0[a] * d0 + J1[a] * d1 + J2[a] * d2 + Jh[a] * rh)
-                Ha = H[ca]
-                for b in range(a, m):
-                    Ha[cc[b]] += lam * (J0[a] * J0[b] + J1[a] * J1[b] + J2[a] * J2[b] + Jh[a] * Jh[b])
-        else:  # the hinge's row is zero: its products add exactly nothing (H is never −0)
-            for a in range(m):
-                ca = cc[a]
-                j0, j1, j2 = J0[a], J1[a], J2[a]
-                g[ca] += lam * (j0 * d0 + j1 * d1 + j2 * d2)
-                Ha = H[ca]
-                for b in range(a, m):
-                    Ha[cc[b]] += lam * (j0 * J0[b] + j1 * J1[b] + j2 * J2[b])
+            Jh[a] = -w_h * (nb0 * dn0 + nb1 * dn1 + nb2 * dn2) if active else 0.0
+        rh = w_h * h if active else 0.0  # inactive: the hinge's row is zero and adds exactly nothing
+        for a in range(m):
+            ca = cc[a]
+            g[ca] += lam * (J0[a] * d0 + J1[a] * d1 + J2[a] * d2 + Jh[a] * rh)
+            Ha = H[ca]
+            for b in range(a, m):
+                Ha[cc[b]] += lam * (J0[a] * J0[b] + J1[a] * J1[b] + J2[a] * J2[b] + Jh[a] * Jh[b])
 
 
 # ------------------------------------------------------------------------------------------
@@ -385,19 +364,9 @@ def _block_gauss_seidel(H, g, cols, ptr, mu):  # pragma: no cover - compiled (te
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _shape_ridge_value(p, ridge):  # pragma: no cover - compiled (tests/test_kernels.py)
-    """The ridge ``Σ_j ρ_j·p_j²`` of the free parameters ``p`` (``ρ = ridge``, e.g. ``λ_s·d_j²``)."""
-    v = 0.0
-    for j in range(p.shape[0]):
-        if ridge[j] != 0.0:
-            v += ridge[j] * p[j] * p[j]
-    return v
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def _shape_ridge_normal_equations(H, g, nc, p, ridge):  # pragma: no cover - compiled (tests)
-    """Add the ridge (:func:`shape_ridge_value`) to the normal equations in place (``H_jj += ρ_j``,
-    ``g_j += ρ_j·p_j`` after the ``nc`` camera columns); returns its value."""
+    """Add the ridge ``Σ_j ρ_j·p_j²`` (``ρ = ridge``) of the free parameters ``p`` to the normal
+    equations in place (``H_jj += ρ_j``, ``g_j += ρ_j·p_j`` after the ``nc`` camera columns); returns its value."""
     v = 0.0
     for j in range(p.shape[0]):
         r = ridge[j]
@@ -443,10 +412,7 @@ def _stepped_state(pts, dp, e1, e2, prior, with_prior):  # pragma: no cover - co
     X, B, rcols, rn = pts
     tri, ptr, cols, de, n_bar, w, w_h, cos0 = prior
     n = X.shape[0]
-    finite = True
-    for j in range(dp.size):
-        if not math.isfinite(dp[j]):
-            finite = False
+    finite = np.isfinite(dp).all()
     X_new = np.empty((n, 3))
     for i in range(n):
         for a in range(3):
@@ -482,7 +448,6 @@ def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compil
     """
     V, basis, vptr, vcols = vb
     X, Bf, rcols, rn = pts
-    union = np.empty(basis.shape[2], dtype=np.int64)
     for r in rows:
         a, b, tb = i0[r], i1[r], t[r]
         wa = 1.0 - tb
@@ -492,33 +457,19 @@ def _interpolate_rows(rows, i0, i1, t, vb, p, pts):  # pragma: no cover - compil
                 j = vcols[k]
                 for c in range(3):
                     Bf[r, c, j] += w * basis[v, c, j]
-        # the union of both vertices' columns, increasing (as the dense sum's order)
-        m = 0
-        ka, kb = vptr[a], vptr[b]
-        while ka < vptr[a + 1] or kb < vptr[b + 1]:
-            ja = vcols[ka] if ka < vptr[a + 1] else 1 << 62
-            jb = vcols[kb] if kb < vptr[b + 1] else 1 << 62
-            j = min(ja, jb)
-            if ja == j:
-                ka += 1
-            if jb == j:
-                kb += 1
-            union[m] = j
-            m += 1
-        for c in range(3):
-            s = 0.0
-            for k in range(m):
-                j = union[k]
-                if p[j] != 0.0:
-                    s += Bf[r, c, j] * p[j]
-            X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
         nz = 0
-        for k in range(m):
-            j = union[k]
+        for j in range(Bf.shape[2]):  # the nonzero columns, increasing (as the dense sum's order)
             if Bf[r, 0, j] != 0.0 or Bf[r, 1, j] != 0.0 or Bf[r, 2, j] != 0.0:
                 rcols[r, nz] = j
                 nz += 1
         rn[r] = nz
+        for c in range(3):
+            s = 0.0
+            for k in range(nz):
+                j = rcols[r, k]
+                if p[j] != 0.0:
+                    s += Bf[r, c, j] * p[j]
+            X[r, c] = (V[a, c] * wa + V[b, c] * tb) + s
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -594,8 +545,7 @@ def _trial_step(H, g, mu, blocks, nc, state, with_prior):  # pragma: no cover - 
     X_new, e1n, e2n, value = _stepped_state(pts, dp, e1, e2, prior, with_prior)
     if outline[0].shape[0] > 0:
         pn = p.copy()
-        for j in range(free.size):
-            pn[free[j]] += dp[j]
+        pn[free] = p[free] + dp
         outline_new = _outline_points(outline, pn)
     else:
         outline_new = np.empty((0, 3))
@@ -615,10 +565,7 @@ def _linearized_step(lin, f, lam, ridge, mu, blocks, nc, state):  # pragma: no c
     pts, e1, e2, prior, p, free, _ = state
     H, g, cost = _normal_equations(lin, pts, f, nc, lam, e1, e2, prior)
     if ridge.size:
-        pf = np.empty(free.size)
-        for j in range(free.size):
-            pf[j] = p[free[j]]
-        cost += _shape_ridge_normal_equations(H, g, nc, pf, ridge)
+        cost += _shape_ridge_normal_equations(H, g, nc, p[free], ridge)
     delta, X_new, e1n, e2n, value, outline_new = _trial_step(H, g, mu, blocks, nc, state, lam != 0.0)
     return H, g, cost, delta, X_new, e1n, e2n, value, outline_new
 
@@ -644,7 +591,6 @@ stepped_state = interruptible(_stepped_state)
 interpolate_rows = interruptible(_interpolate_rows)
 outline_points = interruptible(_outline_points)
 match_contour = interruptible(_match_contour)
-shape_ridge_value = interruptible(_shape_ridge_value)
 shape_ridge_normal_equations = interruptible(_shape_ridge_normal_equations)
 trial_step = interruptible(_trial_step)
 linearized_step = interruptible(_linearized_step)

@@ -19,7 +19,7 @@ from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import block_gauss_seidel
 from candidefit.fit.options import CameraKind, FitOptions, Procedure
 from candidefit.fit.prior import PriorTerm
-from candidefit.fit.setup import FitSetup, block_columns, ridge_weights
+from candidefit.fit.setup import FitSetup, block_columns
 from candidefit.fit.solver import _Solver
 from candidefit.geometry.gauss_newton import StoppingRule, refine_camera
 
@@ -69,19 +69,20 @@ class Problem:
     def ridge_weights(self) -> np.ndarray | None:
         """``ρ_j`` of the ridge ``Σ_j ρ_j·p_j²`` per free parameter of the setup: the shape ridge's
         ``λ_s·d_j²`` plus the action preference's ``λ_a·d_j²`` (None: neither)."""
-        w = self.lambda_s * self.setup.shape_ridge_weights if self.lambda_s else None
+        free = self.setup.free
+        w = np.where(free < self.setup.n_shape, self.lambda_s, 0.0)
         if self.lambda_a and self.preferred_against is not None:
-            a = self.lambda_a * ridge_weights(self.setup.basis, self.setup.free, self.preferred_against)
-            w = a if w is None else w + a
-        return w
+            w = np.where(self.preferred_against[free], self.lambda_a, w)  # action units only
+        return w * self.setup.ridge_scale if w.any() else None
 
 
 @dataclass
 class FitState:
     """What a procedure found: the camera, the parameters ``p``, the feature points'
     ``model_points`` and ``correspondences``, the cost ``history`` (the start first), the iteration
-    count, convergence, the prior weight ``lambda_used`` (after a λ_t continuation) and what the
-    procedure itself found wrong (``warnings``).
+    count, convergence, the prior weight ``lambda_used`` (after a λ_t continuation) and the
+    ``warnings``; then what ``Fitter._solve`` measured of it, what its FitResult is made of (the
+    ``normal`` equations of the standard errors only when asked for; a fit_many worker sends it back).
     """
 
     camera: Any
@@ -93,6 +94,15 @@ class FitState:
     converged: bool
     lambda_used: float
     warnings: tuple = ()  # of FitWarning
+    projected: Any = None  # (n, 2), once measured
+    mse: float = math.nan
+    prior: float = math.nan
+    e_flip: int = 0
+    e_flipw: float = math.nan
+    image_size: tuple[int, int] | None = None
+    time_s: float = math.nan
+    standard_errors: np.ndarray | None = None
+    normal: Any = None
 
 
 def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
@@ -117,21 +127,12 @@ def _start(pb: Problem, rematch: bool = False) -> tuple[_Solver, _Corr, bool]:
 def joint(pb: Problem) -> FitState:
     """Ahlberg & Forchheimer (Eq. 8): camera and every parameter jointly (damped Gauss–Newton),
     then again with the shape fixed; each stage until the cost decreases by less than
-    ``min(tol, JOINT_TOL)`` (relative) or ``max_iterations`` iterations."""
-    setup, options = pb.setup, pb.options
+    ``min(tol, JOINT_TOL)`` (relative) or ``max_iterations`` iterations (:func:`_level`)."""
     solver, corr, _ = _start(pb)
-    history = [solver.cost()]
-    tol = min(options.tol, JOINT_TOL)
-    it = 0
-    for b in range(len(setup.blocks)):
-        for _ in range(options.max_iterations):
-            it += 1
-            ok = solver.iterate(block=b)
-            prev, cost = history[-1], solver.cost()
-            history.append(cost)
-            if not ok or prev - cost <= tol * max(prev, 1e-300):
-                break
-    X = corr.points_and_basis(setup, solver.p)[0]
+    history, it, n = [solver.cost()], 0, pb.options.max_iterations
+    for b in range(len(pb.setup.blocks)):
+        _, it, _ = _level(solver, corr, False, min(pb.options.tol, JOINT_TOL), history, range(it + 1, it + n + 1), 0, b)
+    X = corr.points_and_basis(pb.setup, solver.p)[0]
     return FitState(solver.camera, solver.p, X, corr, history, it, True, solver.lam)
 
 
@@ -152,16 +153,16 @@ def alternating(pb: Problem) -> FitState:
 
 
 def _level(solver: _Solver, corr: _Corr, dynamic: bool, tol: float, history: list, its: range,
-           patience: int) -> tuple[tuple, int, bool]:
-    """Outer iterations ``its`` at one prior weight until the cost decreases by less than ``tol``
-    (relative; while triangles are folded, up to ``patience`` more as long as the cost falls and the
-    folds do not grow). Returns the best ``(cost, camera, p, correspondences)``, the last iteration
-    and whether the level converged."""
+           patience: int, block: int | None = None) -> tuple[tuple, int, bool]:
+    """Outer iterations ``its`` (over every block, or only ``block``) at one prior weight until the
+    cost decreases by less than ``tol`` (relative; while triangles are folded, up to ``patience`` more
+    as long as the cost falls and the folds do not grow). Returns the best ``(cost, camera, p,
+    correspondences)``, the last iteration and whether the level converged."""
     best = (history[-1], solver.camera, solver.p.copy(), corr.copy())
     folds_at_tol, it = None, its.start - 1
     for it in its:
         prev = history[-1]
-        ok = solver.iterate(cost=prev)
+        ok = solver.iterate(cost=prev, block=block)
         cost = solver.last_cost if ok else prev
         if dynamic and solver.rematch_contour():
             cost = solver.cost()

@@ -36,9 +36,6 @@ __all__ = [
     "check_scheme_vertices",
 ]
 
-# ------------------------------------------------------------------------------------------
-# Schemes
-# ------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False, init=False)
 class LandmarkScheme:
@@ -195,14 +192,10 @@ class LandmarkScheme:
             arrays += [self.edge_vertices, self.edge_t]
         return fingerprint_of(arrays, ((self.name,), self.point_names))
 
-    def equals(self, other: LandmarkScheme) -> bool:
-        """Whether ``other`` is a scheme with the same :attr:`fingerprint`."""
-        return isinstance(other, LandmarkScheme) and (self is other or self.fingerprint == other.fingerprint)
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, LandmarkScheme):
             return NotImplemented
-        return self.equals(other)
+        return self is other or self.fingerprint == other.fingerprint
 
     def __hash__(self) -> int:
         return int(self.fingerprint[:16], 16)
@@ -367,9 +360,7 @@ _MEDIAPIPE_CONTOUR = (127, 136, 152, 176, 356, 365, 400)
 _MEDIAPIPE_IRIS_FIRST = 468
 #: The iris points between two eyeball vertices (Face Mesh point: (second vertex, t)): the nose-side
 #: rim point at the iris centre's height, 0.27 of the way up the eyeball square's inner edge
-#: (MediaPipe's canonical model aligned to CANDIDE-3: the iris centre at y 0.138, the square's
-#: inner-bottom vertex at 0.115, inner-top at 0.200). At the inner-bottom vertex itself the fit
-#: lifted the square into the upper lid and folded the lid triangles on the videos.
+#: (docs/research/landmarks.md, "The mediapipe478 table").
 _MEDIAPIPE_EDGES: dict[int, tuple[int, float]] = {469: (73, 0.27), 476: (71, 0.27)}
 
 

@@ -23,7 +23,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.outline import jaw_outline_edges
 
 if TYPE_CHECKING:
-    from candidefit.fit.fitter import _Outcome
+    from candidefit.fit.procedures import FitState
 
 __all__ = [
     "FitSetup",
@@ -31,17 +31,15 @@ __all__ = [
     "block_columns",
 ]
 
-# ------------------------------------------------------------------------------------------
-# Precomputation for a (model, scheme, method) combination
-# ------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
 class FitSetup:
     """What a fit needs that depends only on the model, the scheme and the options (made once per
     Fitter by :func:`prepare`): the basis ``[S | A]`` per vertex (N, 3, K), the ``blocks`` of
     parameters estimated together (``block_local``: as positions in ``free``), the scheme's pairs
-    after the contour treatment, the jaw ``outline_edges``, and the kernels' precomputation
-    (keyword-only fields); :meth:`result` makes a fit's :class:`FitResult`.
+    after the contour treatment, the jaw ``outline_edges``, ``ridge_scale`` ``d_j²`` (the largest
+    squared vertex displacement of each free parameter, the ridges' unit), and the kernels'
+    precomputation (keyword-only fields); :meth:`result` makes a fit's :class:`FitResult`.
     """
 
     model: CandideModel
@@ -66,7 +64,7 @@ class FitSetup:
     basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     free_basis_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
     outline_columns: tuple[np.ndarray, np.ndarray] = field(kw_only=True)
-    shape_ridge_weights: np.ndarray = field(kw_only=True)
+    ridge_scale: np.ndarray = field(kw_only=True)
     block_columns: dict = field(kw_only=True, default_factory=dict)
     edge_vertices: np.ndarray = field(kw_only=True)
     edge_t: np.ndarray = field(kw_only=True)
@@ -120,9 +118,9 @@ class FitSetup:
             animation_subsets=self.animation_split.subsets)
         return name, indices, typical_ranges(self.model)
 
-    def result(self, f: np.ndarray, image_size: tuple[int, int] | None, out: _Outcome) -> FitResult:
+    def result(self, f: np.ndarray, out: FitState) -> FitResult:
         """The :class:`FitResult` of a fit of the feature points ``f`` (n, 2; ``landmarks[point_indices]``)
-        that computed ``out``."""
+        that measured ``out`` (``Fitter._solve``)."""
         ks, p, mse, se, model, options = self.n_shape, out.p, out.mse, out.standard_errors, self.model, self.options
         name, indices, ranges = self._result_parts
         ids = model.shape_unit_ids + model.animation_unit_ids
@@ -131,7 +129,7 @@ class FitSetup:
                                              undetermined=lost)
         diagnostics = FitDiagnostics(
             mse_px2=mse, reprojection_rmse_px=math.sqrt(mse) if mse >= 0 else math.nan,
-            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=out.history,
+            e_flip=out.e_flip, e_flipw=out.e_flipw, prior=out.prior, cost_history=tuple(out.history),
             iterations=out.iterations, converged=out.converged, time_s=out.time_s,
             lambda_t=options.lambda_t if self.method.prior else 0.0, lambda_t_effective=out.lambda_used,
             lambda_c=options.lambda_c, contour=options.contour)
@@ -143,7 +141,7 @@ class FitSetup:
                        model_points=out.model_points, landmarks=f, projected_landmarks=out.projected,
                        landmark_indices=self.point_indices.copy(), rigid_points=rigid)
         result = FitResult(method=name, camera=out.camera, parameters=parameters, diagnostics=diagnostics,
-                           mesh=mesh, warnings=out.warnings, image_size=image_size,
+                           mesh=mesh, warnings=out.warnings, image_size=out.image_size,
                            focal_length=options.focal_length, options=options)
         return with_head_pose(result)
 
@@ -177,8 +175,8 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     candidates: list[np.ndarray]  # the blocks before the empty ones are dropped
     if method.subsets:
         candidates = ([] if fix_shape else [np.array(U) for U in sh.subsets]) + [np.array(U) + ks for U in an.subsets]
-    else:  # one block; Ahlberg's (joint) then the action parameters with the shape fixed
-        candidates = [np.concatenate([est_s, est_a])] + ([est_a] if method.joint else [])
+    else:  # one block; Ahlberg's (joint, linear) then the action parameters with the shape fixed
+        candidates = [np.concatenate([est_s, est_a])] + ([est_a] if method.procedure != "alternating" else [])
         sh = replace(sh, subsets=(sh.estimable,) if sh.estimable else ())
         an = replace(an, subsets=(an.estimable,) if an.estimable else ())
     blocks = tuple(b.astype(np.int64) for b in candidates if b.size)
@@ -191,26 +189,20 @@ def prepare(model: CandideModel, scheme: LandmarkScheme, options: FitOptions,
     outline = jaw_outline_edges(model)
     on_outline = _contour_candidates(model, basis, outline, vi, contour)
     free_basis = np.ascontiguousarray(basis[:, :, free])
+    X = scheme.pair_points(model.vertices)  # 3D: the smallest singular value above 1e-6 of the largest
+    sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False) if len(X) >= 4 else np.zeros(3)
     return FitSetup(model, scheme, method, basis, prior, sh, an, blocks, free, pi, vi,
                     contour, outline,
                     block_local=tuple(np.searchsorted(free, U) for U in blocks),
                     contour_candidates=on_outline,
                     free_basis=free_basis,
-                    spans_3d=_spans_3d(scheme.pair_points(model.vertices)),
+                    spans_3d=bool(sv[2] > 1e-6 * sv[0]),
                     free_triangles=tri_free,
                     prior_columns=triangle_columns(prior.de1, prior.de2, free, tri_free),
                     basis_columns=vertex_columns(basis), free_basis_columns=vertex_columns(free_basis),
                     outline_columns=vertex_columns(on_outline[5]),
-                    shape_ridge_weights=ridge_weights(basis, free, np.arange(basis.shape[2]) < ks),
+                    ridge_scale=np.max(np.sum(free_basis ** 2, axis=1), axis=0),
                     edge_vertices=scheme.edge_vertices, edge_t=scheme.edge_t, options=options)
-
-
-def ridge_weights(basis: np.ndarray, free: np.ndarray, chosen: np.ndarray) -> np.ndarray:
-    """``d_j² = max_i ‖basis_{i,:,j}‖²`` of the free parameters where ``chosen`` (a mask over every
-    parameter) is set, 0 for the others: the weights of a ridge ``λ·Σ_j (d_j·p_j)²`` (the shape
-    ridge, the action preference of :class:`~candidefit.fit.options.Experiment`)."""
-    d2 = np.max(np.sum(basis[:, :, free] ** 2, axis=1), axis=0)
-    return np.ascontiguousarray(np.where(chosen[free], d2, 0.0))
 
 
 def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
@@ -223,16 +215,3 @@ def block_columns(blocks, nc: int) -> tuple[np.ndarray, np.ndarray]:
     np.cumsum([p.size for p in parts], out=ptr[1:])
     cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
     return cols, ptr
-
-
-# ------------------------------------------------------------------------------------------
-# Camera initialisation
-# ------------------------------------------------------------------------------------------
-
-def _spans_3d(points: np.ndarray) -> bool:
-    """Whether points (n, 3) span 3D: smallest singular value of the centred set above 1e-6
-    of the largest."""
-    if len(points) < 4:
-        return False
-    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    return bool(sv[2] > 1e-6 * sv[0])
