@@ -1,10 +1,16 @@
 """The fitting side of the cameras: the start camera of a fit, the camera checks of a fitted
 face and the head pose of a result.
+
+What a camera kind does here is looked up by its class in the small tables below (a new camera
+adds a row to each): :data:`_START` (its options for ``estimate``), :data:`_DEGENERACY` (why it
+is implausible for a face) and :data:`_OWN_POSE` (whether it is its own head pose: only a
+calibrated pinhole camera is).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -12,7 +18,7 @@ import numpy as np
 
 from candidefit.errors import CandidefitError
 from candidefit.fit.checks import FitWarning, focal_bounds, numeric_warnings, pose_checks
-from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, camera_class
+from candidefit.geometry.cameras import Camera, PinholeCamera, ProjectiveCamera, WeakPerspectiveCamera, camera_class
 from candidefit.geometry.cameras.base import _points
 from candidefit.geometry.head_pose import frame_angles
 from candidefit.geometry.head_pose import head_pose as scaled_orthographic_pose
@@ -25,17 +31,32 @@ __all__ = ["FitPose", "initial_camera", "degeneracy", "with_head_pose", "head_po
            "R_HEAD", "SE_INFLATION", "SE_FLOOR_DEG", "DEPTH_SD"]
 
 
+def _row(table: dict[type, Any], camera: Any) -> Any:
+    """The entry of ``table`` for the class of ``camera`` (or its nearest base class)."""
+    cls = camera if isinstance(camera, type) else type(camera)
+    return next(table[c] for c in cls.__mro__ if c in table)
+
+
+# --- the start camera ------------------------------------------------------------------------
+
+_START: dict[type, Callable[..., dict]] = {
+    WeakPerspectiveCamera: lambda **_: {},
+    PinholeCamera: lambda image_size, focal_length, principal_point, f: dict(
+        image_size=image_size, focal_length=focal_length, principal_point=principal_point,
+        focal_range=focal_bounds(image_size, f)),
+    ProjectiveCamera: lambda **_: {"validate": False},  # the Fitter checked the points
+}
+
+
 def initial_camera(kind: str, X: np.ndarray, f: np.ndarray, focal_length: float | None = None,
                    principal_point: Any = None, image_size: Any = None) -> Camera:
     """The start camera of ``kind`` for model points X (n, 3) seen at f (n, 2): its ``estimate``
-    (a pinhole camera's focal length kept within :func:`candidefit.fit.checks.focal_bounds`)."""
+    with the options it takes (a pinhole camera's focal length kept within
+    :func:`candidefit.fit.checks.focal_bounds`)."""
     cls = camera_class(kind)
-    if issubclass(cls, PinholeCamera):
-        return cls.estimate(X, f, image_size=image_size, focal_length=focal_length, principal_point=principal_point,
-                            focal_range=focal_bounds(image_size, f))
-    if issubclass(cls, ProjectiveCamera):
-        return cls.estimate(X, f, validate=False)  # the Fitter checked the points
-    return cls.estimate(X, f)
+    options = _row(_START, cls)(image_size=image_size, focal_length=focal_length,
+                                principal_point=principal_point, f=f)
+    return cls.estimate(X, f, **options)
 
 
 # --- degeneracy ------------------------------------------------------------------------------
@@ -64,6 +85,13 @@ def _projective_degeneracy(cam: ProjectiveCamera, X: np.ndarray) -> list[str]:
     return []
 
 
+_DEGENERACY: dict[type, Callable[[Any, np.ndarray], list[str]]] = {
+    WeakPerspectiveCamera: lambda cam, X: [],  # a positive scale never is
+    PinholeCamera: _pinhole_degeneracy,
+    ProjectiveCamera: _projective_degeneracy,
+}
+
+
 def degeneracy(camera: Camera, X: Any) -> list[str]:
     """Why ``camera`` is implausible for the fitted model points X (N, 3), one message per
     problem (the ``camera_degenerate`` warnings): points at or behind a pinhole camera, its
@@ -74,11 +102,7 @@ def degeneracy(camera: Camera, X: Any) -> list[str]:
     >>> degeneracy(cam, [[0.0, 0.0, 0.0], [0.1, 0.0, 2.0]])
     ['1 of 2 fitted model points are at or behind the camera']
     """
-    if isinstance(camera, PinholeCamera):
-        return _pinhole_degeneracy(camera, _points(X))
-    if isinstance(camera, ProjectiveCamera):
-        return _projective_degeneracy(camera, _points(X))
-    return []  # a weak-perspective camera of positive scale never is
+    return _row(_DEGENERACY, camera)(camera, _points(X))
 
 
 # --- the head pose ---------------------------------------------------------------------------
@@ -105,6 +129,9 @@ def head_angles(R: np.ndarray) -> np.ndarray:
     array([0. , 4.1, 0. ])
     """
     return frame_angles(R, R_HEAD)
+
+
+_OWN_POSE: dict[type, bool] = {WeakPerspectiveCamera: False, PinholeCamera: True, ProjectiveCamera: False}
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,8 +190,8 @@ def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, s
         X = result.mesh.model_points
         if X is None:
             return None, "the result has no fitted model points"
-    if isinstance(result.camera, PinholeCamera):  # a calibrated camera is its own head pose
-        return FitPose.of(result.camera), None
+    if _row(_OWN_POSE, result.camera):
+        return FitPose.of(result.camera), None  # type: ignore[arg-type]  # a pinhole camera
     if not result.finite:
         return None, "the fit is not finite"
     keep = np.all(np.isfinite(X), axis=1)
