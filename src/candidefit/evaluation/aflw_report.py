@@ -10,7 +10,18 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.evaluation.aflw_data import angle_error_deg
-from candidefit.evaluation.report import _fmt, _images, _pct, _plt, _save, _title, markdown_table, table_csv, write_run
+from candidefit.evaluation.report import (
+    _cells,
+    _fmt,
+    _images,
+    _pct,
+    _plt,
+    _save,
+    _title,
+    commit_run,
+    markdown_table,
+    table_csv,
+)
 
 __all__ = ["aflw_tables", "photo_table", "photo_title", "uncertainty_table", "aflw_markdown_report",
            "plot_aflw_geodesic", "plot_aflw_bins", "plot_aflw_pitch", "write_aflw_report"]
@@ -25,9 +36,8 @@ def _entries(block: dict) -> dict:
 
 
 def _row(name: str, m: dict, bins) -> list[str]:
-    return ([name, _fmt(m["yaw_mae_deg"]), _fmt(m["pitch_mae_deg"]), _fmt(m["roll_mae_deg"]), _fmt(m["mae_deg"]),
-             _fmt(m["geodesic_median_deg"]), _fmt(m["geodesic_p95_deg"]), _pct(m["over_10deg_fraction"]),
-             _fmt(m["pitch_bias_frontal_deg"])]
+    return ([name, *_cells(m, ("yaw_mae_deg", "pitch_mae_deg", "roll_mae_deg", "mae_deg", "geodesic_median_deg",
+                               "geodesic_p95_deg", "over_10deg_fraction", "pitch_bias_frontal_deg"))]
             + [_fmt(m["bins"][b]["mae_deg"]) for b in bins]
             + [_fmt(m["ms_per_face"]), f"{m['no_pose']}/{m['faces']}"])
 
@@ -58,10 +68,8 @@ def before_table(summary: dict) -> tuple[list[str], list[list[str]]]:
         ms = [m for m in found if m is not None]
         if len(ms) < len(found):
             continue
-        rows.append([name] + [x for m in ms for x in (_fmt(m["mae_deg"]), _fmt(m["geodesic_median_deg"]),
-                                                      _pct(m["over_10deg_fraction"]),
-                                                      _fmt(m["pitch_bias_frontal_deg"]))]
-                    + [_fmt(ms[0]["ms_per_face"])])
+        keys = ("mae_deg", "geodesic_median_deg", "over_10deg_fraction", "pitch_bias_frontal_deg")
+        rows.append([name, *(x for m in ms for x in _cells(m, keys)), _fmt(ms[0]["ms_per_face"])])
     return headers, rows
 
 
@@ -207,4 +215,5 @@ def write_aflw_report(summary: dict, records, out_dir: str | Path, command: str 
     names = [f.name for f in fields(PoseRecord) if f.name != "se"]
     text = table_csv(names + ["se_yaw", "se_pitch", "se_roll"],
                      ([getattr(r, n) for n in names] + list(r.se or ("", "", "")) for r in records))
-    return write_run(out_dir, figures, lambda plots: aflw_markdown_report(summary, plots, command), summary, text)
+    return commit_run(out_dir, "results.json", summary, figures, lambda plots: {
+        "report.md": aflw_markdown_report(summary, plots, command), "records.csv": text})

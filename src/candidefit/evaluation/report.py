@@ -20,7 +20,7 @@ from candidefit.util.atomic import atomic_path, cannot_write
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "check_run_folder", "write_run"]
+           "table_csv", "commit_run", "check_run_folder"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
@@ -47,27 +47,39 @@ def _pct(x) -> str:
     return "–" if x is None else f"{100 * x:.3g}%"
 
 
+#: The per-variant table's columns: (header, summary key, synthetic faces only).
+_MAIN_COLUMNS = (("mse_px2", "mse_px2", False), ("×floor", "mse_to_noise_floor", True),
+                 ("e_flip mean", "e_flip_mean", False), ("e_flip max", "e_flip_max", False),
+                 ("faces flipped", "e_flip_trial_fraction", False), ("e_flipw mean", "e_flipw_mean", False),
+                 ("AU", "estimated_animation_units", False), ("SU", "estimated_shape_units", False),
+                 ("ms/fit", "time_ms_median", False), ("vertex_mse", "vertex_mse", True),
+                 ("SU err", "shape_param_rmse", True), ("AU err", "animation_param_rmse", True))
+#: A sweep table's columns after the variant, the swept value and the subsets.
+_SWEEP_COLUMNS = (("mse_px2", "mse_px2", False), ("noise floor", "noise_floor", True),
+                  ("e_flip mean", "e_flip_mean", False), ("faces flipped", "e_flip_trial_fraction", False),
+                  ("vertex_mse", "vertex_mse", True))
+
+
+def _columns(spec, synthetic: bool) -> tuple[list[str], list[str]]:
+    """Headers and keys of the columns of ``spec`` shown for this data."""
+    cols = [(h, k) for h, k, synthetic_only in spec if synthetic or not synthetic_only]
+    return [h for h, _ in cols], [k for _, k in cols]
+
+
+def _cells(s: dict, keys: Sequence[str]) -> list[str]:
+    """The cells of ``keys`` of ``s``: a ``..._fraction`` in percent, else :func:`_fmt`."""
+    return [_pct(s.get(k)) if k.endswith("_fraction") else _fmt(s.get(k)) for k in keys]
+
+
+def _failed(s: dict) -> str:
+    return f"{s['failed']}/{s['faces']}"
+
+
 def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Headers and rows (strings) of the per-variant table."""
-    synthetic = summary["data"] == "synthetic"
-    headers = ["variant", "mse_px2"] + (["×floor"] if synthetic else []) + [
-        "e_flip mean", "e_flip max", "faces flipped", "e_flipw mean", "AU", "SU", "ms/fit"]
-    if synthetic:
-        headers += ["vertex_mse", "SU err", "AU err"]
-    headers += ["failed"]
-    rows = []
-    for v, s in summary["variants"].items():
-        row = [v, _fmt(s["mse_px2"])]
-        if synthetic:
-            row.append(_fmt(s.get("mse_to_noise_floor")))
-        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]), _pct(s["e_flip_trial_fraction"]),
-                _fmt(s["e_flipw_mean"]), _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
-                _fmt(s["time_ms_median"])]
-        if synthetic:
-            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")), _fmt(s.get("animation_param_rmse"))]
-        row.append(f"{s['failed']}/{s['faces']}")
-        rows.append(row)
-    return headers, rows
+    heads, keys = _columns(_MAIN_COLUMNS, summary["data"] == "synthetic")
+    return (["variant", *heads, "failed"],
+            [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -81,28 +93,19 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str
 
 def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
-    synthetic = summary["data"] == "synthetic"
+    heads, keys = _columns(_SWEEP_COLUMNS, summary["data"] == "synthetic")
     out = {}
     for name, (key, *_) in SWEEPS.items():
         per = summary.get("sweeps", {}).get(name)
-        if not per:
-            continue
-        headers = ["variant", key, "subsets (SU+AU)", "mse_px2"] + (["noise floor"] if synthetic else []) + [
-            "e_flip mean", "faces flipped"] + (["vertex_mse"] if synthetic else []) + ["failed"]
-        rows = []
-        for v, items in per.items():
-            for it in items:
-                sub = ("–" if it["shape_subsets"] is None else f"{it['shape_subsets']}+{it['animation_subsets']}")
-                row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
-                if synthetic:
-                    row.append(_fmt(it.get("noise_floor")))
-                row += [_fmt(it["e_flip_mean"]), _pct(it["e_flip_trial_fraction"])]
-                if synthetic:
-                    row.append(_fmt(it.get("vertex_mse")))
-                row.append(f"{it['failed']}/{it['faces']}")
-                rows.append(row)
-        out[name] = (headers, rows)
+        if per:
+            out[name] = (["variant", key, "subsets (SU+AU)", *heads, "failed"],
+                         [[v, _fmt(it[key]), _subsets(it), *_cells(it, keys), _failed(it)]
+                          for v, items in per.items() for it in items])
     return out
+
+
+def _subsets(s: dict) -> str:
+    return "–" if s["shape_subsets"] is None else f"{s['shape_subsets']}+{s['animation_subsets']}"
 
 
 # --- Plots ----------------------------------------------------------------------------------------
@@ -327,15 +330,6 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     return [folder / f["name"] for f in listing] + [folder / manifest]
 
 
-def write_run(out_dir: str | Path, figures: Mapping[str, Callable[[Path], Path]], report: Callable[[dict], str],
-              summary: dict, records_text: str) -> list[Path]:
-    """A run's files as one set (:func:`commit_run`): each figure ``NAME.png`` (``figures``: name ->
-    plot of a path), ``report.md`` (``report(plots)``, plots: name -> file name), ``records.csv``,
-    then ``results.json``."""
-    return commit_run(out_dir, "results.json", summary, figures,
-                      lambda plots: {"report.md": report(plots), "records.csv": records_text})
-
-
 def _images(plots: dict[str, str], labels: dict[str, str]) -> list[str]:
     """The Markdown lines of the plots drawn, ``labels``: name -> alt text."""
     return [line for key, label in labels.items() if key in plots for line in (f"![{label}]({plots[key]})", "")]
@@ -403,7 +397,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
         parts += ["## Estimable parameters", "",
                   markdown_table(["scheme", "pairs", "action units", "shape units", "subsets (SU+AU)"],
                                  [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
-                                   f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
+                                   _subsets(v)] for k, v in est.items()]),
                   "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
     for name, (_, title, *_) in SWEEPS.items():
         tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
@@ -442,15 +436,16 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
         if s["cameras"]:
             figures["cameras"] = partial(plot_muct_cameras, s)
         figures["consistency"] = partial(plot_muct_consistency, s)
-        return write_run(out_dir, figures, lambda plots: muct_markdown_report(s, plots, command), s,
-                         records_csv(recs))
+        return commit_run(out_dir, "results.json", s, figures, lambda plots: {
+            "report.md": muct_markdown_report(s, plots, command), "records.csv": records_csv(recs)})
     figures = {"boxplots": partial(plot_boxplots, recs, s)}
     if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
         figures["per_face"] = partial(plot_per_face, recs, s)
     for name in SWEEPS:
         if s.get("sweeps", {}).get(name):
             figures[name] = partial(plot_sweep, s, name)
-    return write_run(out_dir, figures, lambda plots: markdown_report(s, plots, command), s, records_csv(recs))
+    return commit_run(out_dir, "results.json", s, figures, lambda plots: {
+        "report.md": markdown_report(s, plots, command), "records.csv": records_csv(recs)})
 
 
 # --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
@@ -460,34 +455,27 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     and consistency), the frontal faces, MSE and folded faces per camera, the targets."""
     out = {}
     pp = summary["paper_protocol"]
-    rows = []
-    for v, s in pp["variants"].items():
-        paper = [("–" if x is None else f"{x:g}") for x in (s["paper_mse_px2"], s["paper_e_flip_mean"])]
-        rows.append([v, _fmt(s["mse_px2"]), paper[0], _fmt(s["e_flip_mean"]),
-                     paper[1], _pct(s["e_flip_trial_fraction"]),
-                     _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
-                     f"{s['failed']}/{pp['faces']}"])
+    rows = [[v, _fmt(s["mse_px2"]), _paper(s["paper_mse_px2"]), _fmt(s["e_flip_mean"]), _paper(s["paper_e_flip_mean"]),
+             *_cells(s, ("e_flip_trial_fraction", "estimated_animation_units", "estimated_shape_units")),
+             f"{s['failed']}/{pp['faces']}"] for v, s in pp["variants"].items()]
     est = pp["estimable"]
     rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
                  f"{est['shape_units']} (paper 12)", ""])
     out[f"paper protocol: {pp['faces']} frontal faces (paper: 104)"] = (
         ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
-    rows = []
-    for v, s in summary["variants"].items():
-        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]),
-                     _fmt(s["e_flip_mean"]), _fmt(s["e_flip_p90"]), _pct(s["e_flip_trial_fraction"]),
-                     _fmt(s["identity_icc"]), _fmt(s["identity_within_over_between"]),
-                     _fmt(s["rig_yaw_sd_deg"]), _fmt(s["rig_pitch_sd_deg"]),
-                     _fmt(s["mirror_yaw_deg_median"]), _fmt(s["time_ms_median"]), f"{s['failed']}/{s['faces']}"])
+    keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_p90", "e_flip_trial_fraction",
+            "identity_icc", "identity_within_over_between", "rig_yaw_sd_deg", "rig_pitch_sd_deg",
+            "mirror_yaw_deg_median", "time_ms_median")
     out[f"all {summary['faces']} faces ({summary['subset']})"] = (
         ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
-         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"], rows)
+         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"],
+        [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
-        rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
-                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"] for v, s in fr["variants"].items()]
+        keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")
         out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
-            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
+            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"],
+            [[v, *_cells(s, keys), _failed(s)] for v, s in fr["variants"].items()])
     cams = summary["cameras"]
     if cams:
         heads = ["variant"] + [f"{c} ({b['faces']})" for c, b in cams.items()]
@@ -505,6 +493,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
 
         out.update(identity_tables(it))
     return out
+
+
+def _paper(x) -> str:
+    return "–" if x is None else f"{x:g}"
 
 
 def _target_cell(key: str, x) -> str:
