@@ -8,7 +8,7 @@ import struct
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any
 
@@ -107,14 +107,11 @@ class PoseRecord:
         return self.error is None
 
 
-# ------------------------------------------------------------------------------------------
-# Baselines
-# ------------------------------------------------------------------------------------------
+# --- Baselines -------------------------------------------------------------------------------------
 
 def _jaw_vertices(v: np.ndarray, contour: Sequence[int], chin: int) -> list[int]:
-    """Eight vertices of one half of the model's outline for iBUG jaw points 1-8 (or 17-10): the
-    outline from eye height down to the chin, in equal steps of its frontal (x, y) arc length,
-    each the nearest contour vertex."""
+    """Eight vertices for iBUG jaw points 1-8 (or 17-10): one half of the outline from eye height to
+    the chin, the nearest contour vertex at equal steps of its frontal arc length."""
     eye_y = v[contour, 1].max() - 0.25 * np.ptp(v[contour, 1])
     path = [c for c in contour if v[c, 1] <= eye_y] + [chin]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(v[path, :2], axis=0), axis=1))])
@@ -123,10 +120,8 @@ def _jaw_vertices(v: np.ndarray, contour: Sequence[int], chin: int) -> list[int]
 
 
 def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
-    """The 68 iBUG points (68, 3) of the Surrey Face Model's mean shape (model units: mm): the
-    vertices of ``ibug_to_sfm.txt``, the jaw (1-8, 10-17) on ``sfm_model_contours.json``'s outline
-    (:func:`_jaw_vertices`); NaN for the two inner mouth corners (61, 65), which have no vertex.
-    Read without eos: solvePnP needs only OpenCV. InputError naming a missing or malformed file."""
+    """The 68 iBUG points (68, 3, mm) of the Surrey Face Model's mean shape, read without eos (NaN: the
+    inner mouth corners 61, 65, which have no vertex); InputError naming a missing or malformed file."""
     import tomllib
 
     eos_dir = Path(eos_dir)
@@ -148,9 +143,8 @@ def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
 
 
 def _sfm_mean(path: Path) -> np.ndarray:
-    """The mean shape (N, 3) of a Surrey Face Model file: eos's binary (cereal) form starts with
-    a version (uint32) and the shape model's mean, its rows and columns (int32) and float32
-    values; ValueError when it does not (tests/test_aflw.py checks it against eos's reader)."""
+    """The mean shape (N, 3) of eos's binary Surrey Face Model file (a uint32 version, the mean's rows
+    and columns as int32, float32 values); ValueError when it is not one."""
     data = path.read_bytes()
     if len(data) < 12:
         raise ValueError(f"{path}: too short for a Surrey Face Model file")
@@ -178,10 +172,9 @@ def _pnp_solution(cv2, X, x, K, guess=None):
 
 
 def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -> np.ndarray | None:
-    """The camera rotation (model to OpenCV camera) of OpenCV's ``solvePnP`` (iterative) of the
-    finite ``points3d`` (mm) to ``landmarks``, focal length = image width; where the plain call puts
-    the face behind the camera, the in-front solution of least reprojection error of the restarts
-    from :data:`PNP_RESTART_YAWS`, None when there is none."""
+    """The camera rotation of OpenCV's iterative ``solvePnP`` of the finite ``points3d`` to ``landmarks``
+    (focal length = image width); a face behind the camera: the best restart of
+    :data:`PNP_RESTART_YAWS` in front, None when there is none."""
     import cv2
 
     from candidefit.geometry.rotations import axis_angle_from_euler
@@ -202,13 +195,10 @@ def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -
     return min(found, key=lambda s: s[1])[0] if found else None
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running ---------------------------------------------------------------------------------------
 
 class _AflwWorker:
-    """What one worker holds: the model, its Fitters, the eos objects and the SFM iBUG points
-    (made at the first face: eos's objects do not pickle), the variants and which baselines run."""
+    """A worker's model, Fitters, eos objects and SFM points (made at the first face: eos's do not pickle)."""
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
@@ -255,8 +245,7 @@ def _pnp_pose(worker: _AflwWorker, landmarks, size):
 
 
 def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=None) -> PoseRecord:
-    """The record of AFLW rotation ``R`` (None: ``err``, or no head pose); of a candidefit fit
-    ``res`` also the pose's standard errors and whether it carries ``pose_unreliable``."""
+    """The record of AFLW rotation ``R`` (None: ``err``); of a fit ``res`` with its standard errors."""
     p = face.pose
     rec = PoseRecord(p.id, p.yaw, p.pitch, p.roll, set_name, method, ms)
     if R is None or not np.all(np.isfinite(R)):
@@ -285,8 +274,7 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
 
 
 def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str, ...]:
-    """The baselines that can run, one warning line per one left out naming what it needs: eos needs
-    eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``, readable."""
+    """The baselines that can run; one warning line per one left out naming what it needs."""
     from importlib.util import find_spec
 
     sfm = _sfm_problem(eos_dir)
@@ -313,9 +301,7 @@ def _sfm_problem(eos_dir: Path) -> str | None:
     return None
 
 
-# ------------------------------------------------------------------------------------------
-# Metrics
-# ------------------------------------------------------------------------------------------
+# --- Metrics ---------------------------------------------------------------------------------------
 
 def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
     ok = [r for r in recs if r.ok]
@@ -327,17 +313,12 @@ def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
 
 
 def _error_stats(e: dict[str, np.ndarray]) -> dict:
-    n = e["geodesic"].size
-    if n == 0:
-        return {"faces": 0} | dict.fromkeys(("yaw_mae_deg", "pitch_mae_deg", "roll_mae_deg", "mae_deg",
-                                             "geodesic_median_deg", "geodesic_p95_deg", "over_10deg_fraction",
-                                             "pitch_bias_deg"))
-    mae = {a: float(np.mean(np.abs(e[a]))) for a in ("yaw", "pitch", "roll")}
+    mae = {a: stat(np.mean, np.abs(e[a])) for a in ("yaw", "pitch", "roll")}
     worst = np.max(np.abs(np.stack([e["yaw"], e["pitch"], e["roll"]])), axis=0)
-    return {"faces": int(n), "yaw_mae_deg": mae["yaw"], "pitch_mae_deg": mae["pitch"], "roll_mae_deg": mae["roll"],
-            "mae_deg": float(np.mean(list(mae.values()))), "geodesic_median_deg": float(np.median(e["geodesic"])),
-            "geodesic_p95_deg": float(np.percentile(e["geodesic"], 95)),
-            "over_10deg_fraction": float(np.mean(worst > OVER_DEG)), "pitch_bias_deg": float(np.mean(e["pitch"]))}
+    return {"faces": int(e["geodesic"].size), **{f"{a}_mae_deg": m for a, m in mae.items()},
+            "mae_deg": stat(np.mean, list(mae.values())), "geodesic_median_deg": stat(np.median, e["geodesic"]),
+            "geodesic_p95_deg": stat(partial(np.percentile, q=95), e["geodesic"]),
+            "over_10deg_fraction": stat(np.mean, worst > OVER_DEG), "pitch_bias_deg": stat(np.mean, e["pitch"])}
 
 
 def _bin_key(lo: float, hi: float) -> str:
@@ -345,9 +326,7 @@ def _bin_key(lo: float, hi: float) -> str:
 
 
 def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
-    """The measures of one method in one landmark set (docs/research/evaluation.md): the angle
-    MAEs, geodesic median and p95, ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, the same
-    per |yaw| bin in ``bins``, ``ms_per_face``, ``no_pose``, and :func:`_uncertainty_stats`."""
+    """The measures of one method in one landmark set, also per |yaw| bin (docs/research/evaluation.md)."""
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
@@ -372,9 +351,8 @@ def _head_angles_of(yaw, pitch, roll) -> np.ndarray:
 
 
 def _uncertainty_stats(ok: Sequence[PoseRecord]) -> dict:
-    """``se_coverage`` (per angle, the fraction of faces whose true head angle lies within ±1.96 of
-    the standard errors, in candidefit's head frame) and ``warned`` (``pose_unreliable`` among the
-    faces with an angle off by > 10° and among the others); empty for a method without them."""
+    """``se_coverage`` (per angle: truth within ±1.96 SE, in candidefit's head frame) and ``warned``
+    (``pose_unreliable`` among the faces off by > 10° and the others); empty for a baseline."""
     out: dict = {}
     with_se = [r for r in ok if r.se is not None]
     if with_se:
@@ -407,8 +385,7 @@ def summarise_aflw(records: Sequence[PoseRecord], config: AflwConfig, baselines,
 
 def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
              warn: Callable[[str], None] | None = None) -> tuple[dict, list[PoseRecord]]:
-    """Run the evaluation: ``(summary, records)``; InputError for a bad option, or a missing or
-    malformed AFLW folder or file (naming it and the line)."""
+    """``(summary, records)``; InputError for a bad option or a missing or malformed AFLW file."""
     config = config.validated()
     warnings_, _warn = collecting(warn)
     t0 = time.perf_counter()
@@ -429,9 +406,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     return {**provenance(model), **summary}, records
 
 
-# ------------------------------------------------------------------------------------------
-# The photo path: the nine images with their .mat pose
-# ------------------------------------------------------------------------------------------
+# --- The photo path: the nine images with their .mat pose ------------------------------------------
 
 def _mat_pose(path: Path) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of a ``.mat`` file's ``Pose_Para`` (pitch, yaw, roll in radians)."""
@@ -469,8 +444,7 @@ def _photo_row(image: Path, truth: tuple[float, float, float], detector_name: st
 
 
 def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple[float, float, float]]:
-    """The ``.jpg`` of ``folder`` with a ``.mat`` beside them and its pose; a bad ``.mat`` is left out
-    with one line."""
+    """Each ``.jpg`` of ``folder`` with a readable ``.mat`` beside it, and its pose."""
     truths = {}
     for image in sorted(p for p in Path(folder).glob("*.jpg") if p.with_suffix(".mat").is_file()):
         try:
@@ -481,11 +455,9 @@ def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple
 
 
 def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
-    """The images of ``folder`` with a ``.mat`` beside them through ``fit_image`` with dlib and
-    MediaPipe (DLT-S-λ, the photo path's defaults): per image and detector the AFLW angles, the
-    ``.mat`` pose and the geodesic error (an image that cannot be read: its row's ``error``); per
-    detector the MAE and median geodesic error. A detector that is not installed, or a ``.mat``
-    that cannot be read, is left out with one warning line; no image: None, one line."""
+    """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
+    image and detector the angles and geodesic error, per detector the MAE and median; a detector not
+    installed or a bad ``.mat``: left out with one warning line; no image: None."""
     from candidefit.photo.detectors import make_detector
 
     truths = _photo_truths(folder, warn)

@@ -4,6 +4,7 @@ protocol beside the paper, every face, every camera, distributions, consistency 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -31,10 +32,7 @@ TARGETS = {"fold_free_all": 0.995, "fold_free_camera": 0.995, "fold_free_frontal
            "mse_below_a6_wp_faces": 0.95, "mirror_yaw_deg_median": 1.0, "seconds_5000_faces_9_variants_jobs2": 300.0}
 DEFAULT_VARIANT = "DLT-S-lambda"
 WORST_FACES = 5
-
-
-def _p90(x: np.ndarray) -> float:
-    return float(np.percentile(x, 90))
+_P90 = partial(np.percentile, q=90)
 
 
 def _mode(values):
@@ -55,9 +53,9 @@ def variant_stats(recs: Sequence) -> dict:
     worst = sorted(ok, key=lambda r: (-r.mse_px2, r.face_name))[:WORST_FACES]
     most_folded = sorted((r for r in ok if r.e_flip > 0), key=lambda r: (-r.e_flip, -r.mse_px2, r.face_name))
     return {"faces": len(recs), "failed": len(recs) - len(ok), "errors": sorted({r.error for r in recs if not r.ok}),
-            "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "mse_px2_p90": stat(_p90, mse),
+            "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "mse_px2_p90": stat(_P90, mse),
             "e_flip_mean": stat(np.mean, flips), "e_flip_median": stat(np.median, flips),
-            "e_flip_p90": stat(_p90, flips), "e_flip_max": int(flips.max()) if flips.size else None,
+            "e_flip_p90": stat(_P90, flips), "e_flip_max": int(flips.max()) if flips.size else None,
             "e_flip_trial_fraction": stat(np.mean, flips > 0), "fold_free_fraction": stat(np.mean, flips == 0),
             "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
             "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}

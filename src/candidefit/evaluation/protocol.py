@@ -72,15 +72,9 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """The experiment (defaults: the default synthetic protocol).
-
-    ``data`` is ``synthetic``, ``real`` or ``muct``; ``trials`` synthetic faces (``synthetic``:
-    their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
-    ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
-    table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
-    ``../shared/images``) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
-    :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
-    ``frontal``) and ``faces`` (the first N) for MUCT data."""
+    """The experiment (defaults: the synthetic protocol): ``data`` synthetic, real or muct; the main
+    table's ``noise_px``, ``lambda_t``, ``lambda_c``; ``images`` and ``detect`` (the ``dlib`` group) on
+    real data; ``muct`` (the CSV), ``subset`` and ``faces`` (the first N) on MUCT."""
 
     data: str = "synthetic"
     trials: int = 200
@@ -189,18 +183,26 @@ def checked_variants(variants: Sequence[str]) -> tuple[str, ...]:
 
 def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
     """Every distinct fit run per face: the main table, then the sweeps (duplicates removed)."""
-    synthetic = config.data == "synthetic"
-    noise = config.noise_px if synthetic else None
-    out = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
-    if config.sweeps and config.data != "muct":
-        out += [FitConfig.make(v, lt, config.lambda_c, noise)
-                for v in LAMBDA_T_SWEEP_VARIANTS for lt in config.lambda_t_sweep]
-        out += [FitConfig.make(v, config.lambda_t, lc, noise)
-                for v in LAMBDA_C_SWEEP_VARIANTS for lc in config.lambda_c_sweep]
-        if synthetic:
-            out += [FitConfig.make(v, config.lambda_t, config.lambda_c, s)
-                    for v in NOISE_SWEEP_VARIANTS for s in config.noise_sweep]
-    return list(dict.fromkeys(out))
+    noise = config.noise_px if config.data == "synthetic" else None
+    main = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
+    return list(dict.fromkeys(main + [c for *_, c in _sweep_points(config)]))
+
+
+def _sweep_points(config: EvaluationConfig):
+    """``(sweep, key, variant, value, FitConfig)`` of each point of the sweeps (the noise sweep on
+    synthetic faces only; none on MUCT)."""
+    if not config.sweeps or config.data == "muct":
+        return
+    main = {"lambda_t": config.lambda_t, "lambda_c": config.lambda_c,
+            "noise_px": config.noise_px if config.data == "synthetic" else None}
+    for sweep, key, variants in (("lambda_t", "lambda_t", LAMBDA_T_SWEEP_VARIANTS),
+                                 ("lambda_c", "lambda_c", LAMBDA_C_SWEEP_VARIANTS),
+                                 ("noise", "noise_px", NOISE_SWEEP_VARIANTS)):
+        if main[key] is None:  # the noise sweep on real faces
+            continue
+        for v in variants:
+            for x in getattr(config, f"{sweep}_sweep"):
+                yield sweep, key, v, x, FitConfig.make(v, **{**main, key: x})
 
 
 # --- Faces and records ----------------------------------------------------------------------------
@@ -293,9 +295,8 @@ def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landm
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
                   index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
-    """Run every configuration on one face (a :class:`~candidefit.evaluation.synthetic.SyntheticFace` or a
-    :class:`RealFace`); a fit that raises becomes a failed record with its error message.
-    ``with_params``: the records also hold the head pose and the parameters (MUCT)."""
+    """Every configuration's record of one face (a fit that raises: a failed record with its message);
+    ``with_params``: with the head pose and the parameters (MUCT)."""
     synthetic = not isinstance(face, RealFace)
     name = f"synthetic-{index:04d}" if synthetic else face.name
     group = "synthetic" if synthetic else face.group
@@ -329,10 +330,8 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
 
 
 def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
-    """The photos of ``folder`` (not recursive), sorted by name: the files of an image ending
-    (:data:`candidefit.photo.imaging.IMAGE_SUFFIXES`) but candidefit's own outputs (``NAME_overlay.png``,
-    :func:`candidefit.photo.outputs.is_output_image`). The other files, but each photo's
-    ``.pts``, those outputs, hidden files and a data folder's ``README*``, are named in one line to ``warn``."""
+    """The photos of ``folder`` sorted by name, not candidefit's own outputs; the other files (but each
+    photo's ``.pts``, hidden files and ``README*``) named in one line to ``warn``."""
     from candidefit.photo.imaging import is_image_name, skipped_files_line
     from candidefit.photo.outputs import is_output_image
 
@@ -371,10 +370,8 @@ def _real_detector(detector, warn):
 
 def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
-    photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
-    dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
-    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo."""
+    """The ``annotated`` faces of a folder's photos (each ``.pts``), then the ``dlib`` group (every face
+    ``detector`` finds, "auto": dlib's, None: none); InputError for a malformed ``.pts`` or no annotation."""
     import warnings
 
     from candidefit.io.landmarks import read_landmarks
@@ -414,8 +411,7 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # --- Running --------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
-    """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
-    at their first face)."""
+    """A worker's model, Fitters and synthetic generators (made at their first face)."""
 
     def __init__(self, model: CandideModel):
         self.model = model
@@ -423,7 +419,6 @@ class _EvaluationWorker:
         self.generators: dict[tuple, SyntheticGenerator] = {}
 
     def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
-        """The :class:`SyntheticGenerator` of ``scheme`` and ``config``."""
         gen = self.generators.get((scheme, config))
         if gen is None:
             gen = self.generators[(scheme, config)] = SyntheticGenerator(self.model, scheme, config)
@@ -431,8 +426,7 @@ class _EvaluationWorker:
 
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
-    """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``."""
+    """``(index, records)`` of a task ``(kind, index, payload, scheme, synthetic config, configs)``."""
     kind, index, payload, scheme, syn_config, configs = task
     face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
     return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
@@ -440,8 +434,7 @@ def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
 
 
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
-    """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
-    of the data: the file, the skipped rows and the paper-protocol faces among those run."""
+    """The MUCT faces as tasks (each with its sub-scheme) and the data's ``info`` for the summary."""
     from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, paper_protocol_faces, read_muct, select_faces
 
     min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
@@ -460,10 +453,9 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
 
 def _cpu_seconds() -> float:
     """User + system CPU time of this process and its finished children (the workers), s."""
-    import resource
+    import os
 
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+    return sum(os.times()[:4])
 
 
 def _load_average() -> float | None:
@@ -506,10 +498,8 @@ class EvaluationResult:
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    progress: Callable[..., None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment (``progress(done, total)`` after each face, on MUCT then
-    ``progress(done, total, "identity transfer")`` after each shot of the identity transfer;
-    ``detector``: the ``dlib`` group's, "auto": dlib's; ``warn`` also receives each warning line,
-    which are in ``summary["warnings"]`` either way)."""
+    """Run the experiment: ``progress(done, total)`` per face (MUCT: then ``progress(done, total,
+    "identity transfer")`` per shot); ``detector``: the ``dlib`` group's; ``warn``: each warning line."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -614,20 +604,16 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
 
-    def at(v, lt=config.lambda_t, lc=config.lambda_c, s=noise) -> list:
-        c = FitConfig.make(v, lt, lc, s)
+    def at_config(c: FitConfig) -> list:
         return [r for r in records if r.config == c]
+
+    def at(v: str) -> list:
+        return at_config(FitConfig.make(v, config.lambda_t, config.lambda_c, noise))
 
     main = {v: _stats(at(v), synthetic) for v in config.variants}
     sweeps: dict = {}
-    if config.sweeps:
-        sweeps["lambda_t"] = {v: [dict(lambda_t=x, **_stats(at(v, lt=x), synthetic)) for x in config.lambda_t_sweep]
-                              for v in LAMBDA_T_SWEEP_VARIANTS}
-        sweeps["lambda_c"] = {v: [dict(lambda_c=x, **_stats(at(v, lc=x), synthetic)) for x in config.lambda_c_sweep]
-                              for v in LAMBDA_C_SWEEP_VARIANTS}
-        if synthetic:
-            sweeps["noise"] = {v: [dict(noise_px=x, **_stats(at(v, s=x), synthetic)) for x in config.noise_sweep]
-                               for v in NOISE_SWEEP_VARIANTS}
+    for sweep, key, v, x, c in _sweep_points(config):
+        sweeps.setdefault(sweep, {}).setdefault(v, []).append({key: x, **_stats(at_config(c), synthetic)})
     return {"faces": [r.face_name for r in at(records[0].variant)] if records else [], "variants": main,
             "sweeps": sweeps, "comparison": _comparison(main, at, synthetic)}
 

@@ -1,7 +1,5 @@
-"""The Markdown report, tables and PNG plots of ``candidefit evaluate`` (matplotlib, Agg):
-:func:`write_report` writes ``report.md``, ``results.json``, ``records.csv``, ``boxplots.png``
-(the paper's Fig. 4), ``lambda_t.png``, ``lambda_c.png``, ``noise.png`` and ``per_face.png``
-(Fig. 5), on real data per group of faces (``annotated``, ``dlib``)."""
+"""The Markdown report, tables and PNG plots of ``candidefit evaluate`` (:func:`write_report`; the
+paper's Fig. 4 ``boxplots.png`` and Fig. 5 ``per_face.png``, the sweeps, per group of real faces)."""
 
 from __future__ import annotations
 
@@ -291,9 +289,7 @@ def _run_set(folder: Path, manifest: str):
 
 
 def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report: str = "report.md") -> None:
-    """Refuse (InputError naming the file) before any work what :func:`commit_run` would refuse after
-    it: a ``manifest`` that is not candidefit's, a file it lists that changed since, a ``report`` of
-    the user's (the plots a run writes are known only after it)."""
+    """Refuse before any work what :func:`commit_run` would refuse after it (InputError naming the file)."""
     from candidefit.io.fileset import listed_files
 
     folder = Path(out_dir)
@@ -306,11 +302,9 @@ def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report
 
 def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mapping[str, Callable[[Path], Path]],
                texts: Callable[[dict[str, str]], dict[str, str]]) -> list[Path]:
-    """Write a run's files into ``out_dir`` (made if missing) as one set
-    (:class:`candidefit.io.fileset.FileSet`): each figure ``NAME.png`` (``figures``: name -> plot of a
-    path), the ``texts(plots)`` (file name -> text; plots: figure name -> file name), then the JSON
-    ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
-    previous run's set that this one lacks are removed, other files left. Returns the paths written."""
+    """Write a run's files into ``out_dir`` as one :class:`~candidefit.io.fileset.FileSet`: each figure
+    ``NAME.png`` (``figures``: name -> plot of a path), ``texts(plots)`` (file name -> text), the JSON
+    ``manifest`` last; the previous set's files this one lacks are removed. Returns the paths written."""
     from candidefit.photo.outputs import write_set_file
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
@@ -426,9 +420,7 @@ def _comparison_lines(block: dict) -> list[str]:
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths: on MUCT data
-    the plots ``distributions.png``, ``cameras.png`` and ``consistency.png``."""
+    """Write the report's files into ``out_dir`` (``command``: quoted in the report); their paths."""
     s, recs = result.summary, result.records
     figures: dict[str, Callable[[Path], Path]]
     if s.get("data") == "muct":

@@ -488,35 +488,28 @@ def _num(v, fmt: str = "+.2f") -> str:
 def semantics_table(summary: dict) -> str:
     """The Markdown tables of :func:`run_semantics`: ρ per unit and data set (``*``: right sign and
     |ρ| ≥ 0.6; MUCT beside the paper's procedure), the blinks, the ties and the units without a correlate."""
+    from candidefit.evaluation.report import markdown_table
+
     sets = ["muct"] + list(summary["videos"])
     fitted = summary["muct"]["fitted"]
-    lines = ["| unit | correlate | sign | " + " | ".join(sets) + " | MUCT, paper's fit |",
-             "|" + " --- |" * (len(sets) + 4)]
-    for uid, u in summary["units"].items():
-        if u["correlate"] is None:
-            continue
-        cells = [_num(u["spearman"].get(s)) + ("*" if u["meets_target"].get(s) else "") for s in sets]
-        f = fitted.get(uid, {}).get("spearman")
-        lines.append(f"| {uid} | {u['correlate']} | {'+' if u['expected_sign'] > 0 else '−'} | "
-                     + " | ".join(cells) + f" | {_num(f)} |")
-    lines += ["", "| clip / detector | blink frames | raised | % | lags (frames) |", "| --- | --- | --- | --- | --- |"]
-    for k, v in summary["videos"].items():
-        b = v["blinks"]
-        lines.append(f"| {k} | {b['blink_frames']} | {b['raised']} | {_num(b['raised_pct'], '.1f')} | "
-                     f"{', '.join('–' if x is None else str(x) for x in b['lags'])} |")
+    units = [[uid, u["correlate"], "+" if u["expected_sign"] > 0 else "−",
+              *(_num(u["spearman"].get(s)) + ("*" if u["meets_target"].get(s) else "") for s in sets),
+              _num(fitted.get(uid, {}).get("spearman"))] for uid, u in summary["units"].items() if u["correlate"]]
+    blinks = [[k, b["blink_frames"], b["raised"], _num(b["raised_pct"], ".1f"),
+               ", ".join("–" if x is None else str(x) for x in b["lags"])]
+              for k, b in ((k, v["blinks"]) for k, v in summary["videos"].items())]
     m = summary["muct"]
     paper, rep = m["fitted_fit"], m["reported_fit"]
-    lines += ["", f"MUCT ({m['faces']} faces, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
-              f"(paper's fit) → {rep['mean_mse_px2']:.3f} (reported), fold-free {paper['fold_free_pct']:.2f}% → "
-              f"{rep['fold_free_pct']:.2f}%",
-              "", "| scheme | named unit | tied units (column correlation) |", "| --- | --- | --- |"]
-    for scheme, groups in summary["ties"].items():
-        for n, js in groups.items():
-            tied = ", ".join(f"{j['unit']} ({j['correlation']:+.2f})" for j in js)
-            lines.append(f"| {scheme} | {n} | {tied} |")
-    lines += ["", "| unit | no landmark correlate: why |", "| --- | --- |"]
-    lines += [f"| {u} | {why} |" for u, why in summary["no_correlate"].items()]
-    return "\n".join(lines) + "\n"
+    ties = [[scheme, n, ", ".join(f"{j['unit']} ({j['correlation']:+.2f})" for j in js)]
+            for scheme, groups in summary["ties"].items() for n, js in groups.items()]
+    return "\n\n".join([
+        markdown_table(["unit", "correlate", "sign", *sets, "MUCT, paper's fit"], units),
+        markdown_table(["clip / detector", "blink frames", "raised", "%", "lags (frames)"], blinks),
+        f"MUCT ({m['faces']} faces, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
+        f"(paper's fit) → {rep['mean_mse_px2']:.3f} (reported), fold-free {paper['fold_free_pct']:.2f}% → "
+        f"{rep['fold_free_pct']:.2f}%",
+        markdown_table(["scheme", "named unit", "tied units (column correlation)"], ties),
+        markdown_table(["unit", "no landmark correlate: why"], list(summary["no_correlate"].items()))]) + "\n"
 
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
