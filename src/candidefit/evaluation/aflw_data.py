@@ -73,10 +73,8 @@ def aflw_angles(R) -> tuple[float, float, float]:
 
 
 def aflw_rotation_from_camera(R_cam) -> np.ndarray:
-    """AFLW's rotation of a camera rotation ``R_cam`` (model to OpenCV camera coordinates: x right,
-    y down, z away from the camera), the model frame x to the viewer's right on a frontal face, y up,
-    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``; every estimate
-    (candidefit's, solvePnP's, eos's through :func:`camera_rotation_from_opengl`) passes through it."""
+    """AFLW's rotation ``diag(1, −1, −1) · R_cam`` of a rotation from the model (x to the viewer's right,
+    y up, z toward the viewer) to OpenCV camera coordinates; every estimate passes through it."""
     return _FLIP_YZ @ np.asarray(R_cam, float)
 
 
@@ -173,11 +171,8 @@ def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int], int]:
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
-    """The faces of ``folder`` (default :func:`default_aflw_dir`) in the pose file and in the landmark
-    file of every set of ``sets``, ordered by ``index``; ``warn`` (default :func:`warnings.warn`) gets
-    one line per skipped row, ``FILE:LINE: skipping row (ID): reason`` (a bad cell, a point farther
-    outside the image than its own width or height, a repeated id). InputError naming the folder
-    or the file (and line): not a folder, a missing or unreadable file, a missing column, no face."""
+    """The faces of ``folder`` in the pose file and every set's landmark file, by ``index``; ``warn`` gets
+    one line per skipped row; InputError naming the folder or file (and line) when there is no face."""
     folder = Path(folder) if folder is not None else default_aflw_dir()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if not folder.is_dir():

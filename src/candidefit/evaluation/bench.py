@@ -67,10 +67,8 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
 
 
 def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces: int = FIT_MANY_FACES) -> dict:
-    """Steady-state throughput of ``fit_many`` (DLT-S-lambda) with ``j`` held workers for each
-    ``j`` in ``jobs``: the timed start-up, an untimed warm-up call, then a timed call over
-    ``faces`` repeated to at least ``n_faces``. Returns ``faces_per_s``, ``startup_s`` and
-    ``cpu_ms_per_face`` (each ``str(j)`` → value) and ``faces``."""
+    """Steady-state ``fit_many`` throughput with ``j`` held workers for each ``j`` in ``jobs`` (after a
+    warm-up call; ``faces`` repeated to ``n_faces``): ``faces_per_s``, ``startup_s``, ``cpu_ms_per_face``."""
     repeats = max(1, math.ceil(int(n_faces) / max(1, len(faces))))
     batch = [(f, IMAGE_SIZE) for f in faces] * repeats
     rates, startup, cpu = {}, {}, {}
@@ -151,10 +149,8 @@ def one_cpu() -> Iterator[int | None]:
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
                   progress=None, eos_dir: Path | None = None, jobs=(1, 2),
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
-    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (:func:`_timed_fits`;
-    ``progress(name)`` after each method), with DLT-S-lambda's (``proposed_*``, also with the fixed
-    contour), A6-WP's (``reference_ms_median``), the head pose's (:func:`_timed_pose`), the ``fit_many``
-    throughput with ``jobs`` workers (empty: skipped) and, with ``eos_dir``, eos's and their ratios."""
+    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (``progress(name)`` after
+    each), the head pose's, the ``fit_many`` throughput (``jobs`` empty: none) and with ``eos_dir`` eos's."""
     from threadpoolctl import threadpool_limits
 
     scheme, faces = benchmark_faces(model, n, seed)
@@ -228,11 +224,8 @@ def eos_landmarks(eos, f: np.ndarray) -> list:
 
 
 def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZE) -> dict | None:
-    """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expressions, 5 iterations) on
-    the finite landmarks of each face, with and without eos's contour fitting (median of
-    ``repeat`` per face): ``faces`` and ``{name}_ms_median``/``_ms_p90`` of ``eos``, ``eos_wall``,
-    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file.
-    ``image_size`` None: each face's is the extent of its points."""
+    """CPU and wall ms of eos's ``fit_shape_and_pose`` on each face, with and without its contour
+    fitting (:data:`_EOS_KEYS`); None without eos-py or a model file. ``image_size`` None: the points' extent."""
     setup = eos_setup(eos_dir)
     if setup is None or not faces:
         return None

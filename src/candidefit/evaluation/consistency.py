@@ -191,10 +191,8 @@ class FitParams:
 # --- Identity -------------------------------------------------------------------------------------
 
 def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
-    """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
-    unequal groups: ``σ_w² = MS_w``, ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N −
-    Σn_g²/N)/(G − 1)``); ``(None, None)`` with fewer than 2 groups of 2 or no variance, ``σ_w/σ_b``
-    inf when ``σ_b = 0 < σ_w``."""
+    """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA, unequal
+    groups); ``(None, None)`` with fewer than 2 groups of 2 or no variance."""
     x = np.asarray(values, dtype=float)
     g = np.asarray(groups)
     ok = np.isfinite(x)

@@ -56,10 +56,8 @@ def fewer_faces(asked: int | None, n: int, where: str, warn: Callable[[str], Non
 
 def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the header",
              hint: str = "") -> tuple[dict[str, int], Iterator[tuple[int, list[str] | None, str | None]]]:
-    """``(column of each header name, rows)`` of a CSV file whose header has ``required``: each
-    non-blank row as ``(line, cells, why it is no row or None)`` (malformed CSV: ``cells`` None).
-    InputError naming the file (line 1 for the header): missing, unreadable, not UTF-8, empty, or
-    a required column missing (``"{header} lacks the column(s) …{hint}"``)."""
+    """``(column of each header name, rows)`` of a CSV file: each non-blank row as ``(line, cells, why it
+    is no row or None)``; InputError naming the file for a bad file or a missing ``required`` column."""
     data = read_regular_file(path, LANDMARK_MAX_BYTES, what)  # no FIFO, device, huge file
     try:
         text = data.decode("utf-8-sig")

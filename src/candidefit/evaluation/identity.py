@@ -100,16 +100,10 @@ def _shot_result(fitters: Fitters, task: tuple) -> tuple[list[dict], tuple | Non
 
 def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None, held: Sequence[str] = MUCT_CAMERAS,
                       progress: Callable[[int, int], None] | None = None, jobs: int = 1) -> dict:
-    """Each camera of a MUCT shot (the five not mirrored views of ``faces``) held out in turn: its MSE
-    with a shape held (:data:`VARIANTS`) against the shape fitted jointly from the other four
-    (:meth:`Fitter.fit_person <candidefit.fit.fitter.Fitter.fit_person>`); ``jobs`` worker processes
-    (the same figures for any number), ``progress(done, total)`` after each shot.
-
-    Returns ``per_camera`` ({camera: {variant: mean MSE px², "faces", "bound", "gap_closed"}}),
-    ``overall`` (the same over all held-out views), ``targets`` (camera e: the joint shape within a
-    quarter of the gap between the mean shape and the free fit, and better than the mean of four),
-    ``icc`` (joint shapes of cameras a–d and single camera-a shapes over a subject's sessions),
-    ``shots``, ``left_out`` (views the joint fits left out)."""
+    """Each camera of a MUCT shot held out in turn: its MSE with a shape held (:data:`VARIANTS`), the
+    joint one of the other four views (:meth:`~candidefit.fit.fitter.Fitter.fit_person`) first:
+    ``per_camera``, ``overall``, ``targets`` (camera e), ``icc``, ``shots`` and ``left_out``
+    (docs/research/identity.md)."""
     shots = _shots(faces)
     tasks = [(subject, by_camera, tuple(held)) for (subject, _, _), by_camera in shots.items()]
     done = map_in_workers(_shot_result, tasks, min(jobs, usable_cpus()), state=fitters or Fitters(),
@@ -168,9 +162,7 @@ def muct_identity(config, model=None, progress: Callable[[int, int], None] | Non
     from candidefit.evaluation.muct_data import read_muct, select_faces
 
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the evaluation has reported the file's skipped rows
-        data = read_muct(config.muct)
+    data = read_muct(config.muct, warn=lambda line: None)  # the evaluation has reported the skipped rows
     out = identity_transfer(select_faces(data.faces, config.subset, config.faces), Fitters(model),
                             progress=progress, jobs=config.jobs)
     out["wall_time_s"] = time.perf_counter() - t0

@@ -159,10 +159,8 @@ def muct_targets(summary: dict, records) -> dict:
 
 
 def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
-    """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and
-    parameters) and ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces,
-    ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
-    ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ..."""
+    """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and parameters)
+    and the data's ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces, ``rows``)."""
     from candidefit.evaluation.synthetic import max_displacement
 
     variants = list(config.variants)

@@ -43,10 +43,7 @@ _COLUMNS = tuple(f"{c}{k:02d}" for k in range(_N_POINTS) for c in "xy")
 
 @dataclass(frozen=True)
 class MuctName:
-    """The parts of a MUCT face name ``iSSSLC-GX``.
-
-    ``mark`` is ``X`` as written (``n``, ``g`` or a digit); ``glasses`` is True for ``g``, False
-    for ``n``, None for a digit (the name does not say)."""
+    """The parts of a MUCT face name ``iSSSLC-GX`` (``mark``: ``X`` as written, ``n``, ``g`` or a digit)."""
 
     mirrored: bool
     subject: int
@@ -158,16 +155,9 @@ def _row_face(cells: list[str], col: dict[str, int], line: int, scheme: Landmark
 
 def read_muct(path=None, scheme: LandmarkScheme | None = None, min_pairs: int = 6,
               warn: Callable[[str], None] | None = None) -> MuctData:
-    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``; default
-    :func:`default_muct_path`).
-
-    A row that cannot be a face (a missing or extra column, a coordinate not a number or outside
-    the image, a bad or repeated name, fewer than ``min_pairs`` available points among ``scheme``'s
-    pairs, default :func:`~candidefit.fit.schemes.muct68`) is skipped with one line ``FILE:LINE:
-    skipping row (NAME): reason`` to ``warn`` (default :func:`warnings.warn`) and listed in
-    :attr:`MuctData.skipped`; an ``ir`` row that is not its ``i`` row's mirror is kept, with a warning.
-    InputError naming the file (and line) for an unreadable or empty file, an incomplete header, or
-    no face at all."""
+    """Read a MUCT landmark CSV file (``name,tag,x00,y00,…,x67,y67``): a row that gives no face (fewer
+    than ``min_pairs`` points of ``scheme``'s pairs among them) skipped with one line to ``warn``;
+    InputError naming the file (and line) for an unreadable file, a bad header or no face."""
     path = Path(path) if path is not None else default_muct_path()
     scheme = scheme if scheme is not None else muct68()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))

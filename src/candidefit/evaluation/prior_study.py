@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -63,11 +62,8 @@ class StudyConfig:
     prior_hinge_weight: float | None = None
 
     def options(self) -> dict:
-        """Keyword arguments of :meth:`Fitters.fit_landmarks <candidefit.fit.fitter.Fitters.fit_landmarks>`:
-        the options (every prior option given, so that a row does not depend on FitOptions'
-        defaults) and the :class:`~candidefit.fit.options.Experiment` (``prior_hinge_weight``
-        None: the prior's own ``β``); every row, the references too, with the units untied as
-        ``evaluate muct`` fits them."""
+        """Keyword arguments of :meth:`~candidefit.fit.fitter.Fitters.fit_landmarks`: every prior option
+        given, the units untied as ``evaluate muct`` fits them."""
         kw: dict[str, Any] = {"method": self.method, "experiment": Experiment(
             self.lambda_floor, self.lambda_s, self.prior_hinge_weight, untied_units=True)}
         if self.prior is not None:
@@ -103,10 +99,8 @@ def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | 
 
 
 def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
-    """Mean over the shape units of the intraclass correlation ``σ_b²/(σ_b² + σ_w²)`` (σ_b²:
-    variance of the subjects' mean parameter, σ_w²: mean variance within a subject); 1 when
-    every subject's images agree, 0 when the images say nothing about the subject. Units that
-    never vary are left out; NaN with fewer than two subjects."""
+    """Mean over the varying shape units of ``σ_b²/(σ_b² + σ_w²)`` (the variance of the subjects' means,
+    the mean variance within a subject); NaN with fewer than two subjects."""
     S = np.asarray(shapes, dtype=float)
     subj = np.asarray(subjects)
     names = sorted(set(subj.tolist()))
@@ -130,9 +124,7 @@ class _StudyWorker:
 
         self.model = model
         self.muct = muct68()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
-            faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces
+        faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces  # skipped rows: not ours
         self.frontal = paper_protocol_faces(faces, n_frontal)
         keep = set(sorted({f.info.subject for f in faces})[::subject_step])
         self.cameras = [f for f in faces if f.info.subject in keep]

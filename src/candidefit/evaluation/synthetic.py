@@ -28,15 +28,9 @@ __all__ = ["JAW_MODES", "SyntheticConfig", "SyntheticFace", "max_displacement", 
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """The ranges of the synthetic faces.
-
-    Displacements in model units (the head is about 2 tall): ``shape_amplitude`` and
-    ``animation_amplitude`` (largest displacement one unit may cause), ``distance_range`` and
-    ``offset_range`` (x, y); ``active_action_units`` per face (None: all); the pose half-widths
-    ``yaw_range``, ``pitch_range``, ``roll_range`` (degrees); ``focal_length`` and ``image_size``
-    (pixels, principal point at the centre); ``noise_px`` (σ per coordinate); ``max_resample``
-    redraws of a folded mesh; ``jaw``: the jaw-line points on the projected outline
-    (``silhouette``, fit with ``contour="dynamic"``) or at their vertices (``vertices``, fixed)."""
+    """The ranges of the synthetic faces: displacements in model units (the head is about 2 tall), the
+    pose half-widths in degrees, ``active_action_units`` per face (None: all), ``noise_px`` σ per
+    coordinate; ``jaw``: the jaw points on the projected outline (``silhouette``) or at their vertices."""
 
     shape_amplitude: float = 0.1
     animation_amplitude: float = 0.1
@@ -81,11 +75,8 @@ class SyntheticConfig:
 
 @dataclass(frozen=True, eq=False)
 class SyntheticFace:
-    """One synthetic face and its ground truth: the true parameters ``shape``, ``animation``
-    (``active_units`` non-zero), pose (``yaw``, ``pitch``, ``roll``, degrees), ``camera`` and mesh
-    ``v_true``; ``clean_points`` (scheme order, NaN rows: no vertex) and the unit ``noise_pattern``
-    (the points at σ are ``clean_points + σ·pattern``); ``noise_px``, ``resamples`` (folded draws
-    thrown away), ``jaw`` (:class:`SyntheticConfig`) and ``index`` in its batch."""
+    """One synthetic face and its ground truth (parameters, pose in degrees, ``camera``, mesh ``v_true``);
+    the points at σ are ``clean_points + σ·noise_pattern``; ``resamples``: folded draws thrown away."""
 
     index: int
     shape: np.ndarray
@@ -154,10 +145,8 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
 
 
 class SyntheticGenerator:
-    """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces;
-    what they share (unit displacements, fold-free limits, the contour setup) is computed once.
-    A face depends only on its seed, bit for bit, not on its batch. InputError naming the field
-    for bad ranges."""
+    """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces; a face
+    depends only on its seed, not on its batch. InputError naming the field for bad ranges."""
 
     #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
     chunk_size = 64
