@@ -458,21 +458,15 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
     """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
     image and detector the angles and geodesic error, per detector the MAE and median; a detector not
     installed or a bad ``.mat``: left out with one warning line; no image: None."""
-    from candidefit.photo.detectors import make_detector
+    from candidefit.evaluation.detectors import installed_detectors
 
     truths = _photo_truths(folder, warn)
     if not truths:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
         return None
-    rows, detectors = [], []
-    for name in ("dlib", "mediapipe"):
-        try:
-            det = make_detector(name)
-        except InputError as exc:
-            warn(f"photo path: {name} left out: {exc.message}")
-            continue
-        detectors.append(name)
-        rows += [_photo_row(p, truth, name, det, model, warn) for p, truth in truths.items()]
+    detectors = installed_detectors(("dlib", "mediapipe"), warn, "photo path: {} left out")
+    rows = [_photo_row(p, truth, name, det, model, warn)
+            for name, det in detectors.items() for p, truth in truths.items()]
     per = {}
     for name in detectors:
         ok = [r for r in rows if r["detector"] == name and "error" not in r]

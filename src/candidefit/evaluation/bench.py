@@ -238,14 +238,11 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
             f = np.asarray(f, dtype=float)
             lms = eos_landmarks(eos, f)
             w, h = (int(v) for v in (image_size or np.ceil(np.nanmax(f, axis=0)) + 1))
-            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
-                morph, lms, mapper, w, h, edges, contour, model_contour), repeat)
-            times["eos"].append(c)
-            times["eos_wall"].append(wt)
-            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h),
-                                 repeat)
-            times["eos_no_contour"].append(c)
-            times["eos_no_contour_wall"].append(wt)
+            for name, contours in (("eos", (edges, contour, model_contour)), ("eos_no_contour", ())):
+                c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h, contours=contours: eos.fitting.fit_shape_and_pose(
+                    morph, lms, mapper, w, h, *contours), repeat)
+                times[name].append(c)
+                times[f"{name}_wall"].append(wt)
     out: dict = {"faces": len(faces)}
     for name, values in times.items():
         out[f"{name}_ms_median"], out[f"{name}_ms_p90"] = median_p90(values)

@@ -15,7 +15,20 @@ from candidefit.errors import InputError
 from candidefit.fit.schemes import get_scheme, ibug68, shared_vertex_points
 from candidefit.model.candide import CandideModel
 
-__all__ = ["compare_detectors", "landmark_error"]
+__all__ = ["compare_detectors", "landmark_error", "installed_detectors"]
+
+
+def installed_detectors(names, warn, left_out: str = "detector {} left out") -> dict:
+    """The detectors of ``names`` that can be made, by name; ``warn``: ``"{left_out}: why"`` per other one."""
+    from candidefit.photo.detectors import make_detector
+
+    made = {}
+    for name in names:
+        try:
+            made[name] = make_detector(name)
+        except InputError as exc:
+            warn(f"{left_out.format(name)}: {exc.message}")
+    return made
 
 
 def landmark_error(detected: np.ndarray, scheme: str, annotation: np.ndarray) -> dict[str, float]:
@@ -36,18 +49,13 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
     ``e_flip``) and ``detectors``."""
     from candidefit.evaluation.protocol import folder_photos, provenance
     from candidefit.io.landmarks import read_landmarks
-    from candidefit.photo.detectors import detector_scheme, make_detector
+    from candidefit.photo.detectors import detector_scheme
     from candidefit.photo.imaging import read_image
     from candidefit.photo.pipeline import fit_image
 
-    made = {}
-    for name in detectors:
-        try:
-            made[name] = make_detector(name)
-        except InputError as exc:
-            if warn is not None:
-                warn(f"detector {name} left out: {exc}")
-    photos = folder_photos(Path(images), warn if warn is not None else (lambda msg: None))
+    warn = warn if warn is not None else (lambda msg: None)
+    made = installed_detectors(detectors, warn)
+    photos = folder_photos(Path(images), warn)
     if not photos:
         raise InputError("no photo in the folder", images)
     rows = []

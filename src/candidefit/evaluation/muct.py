@@ -3,6 +3,7 @@ protocol beside the paper, every face, every camera, distributions, consistency 
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Sequence
 from functools import partial
 from typing import Any
@@ -35,12 +36,10 @@ WORST_FACES = 5
 _P90 = partial(np.percentile, q=90)
 
 
-def _mode(values):
+def _mode(values) -> int | None:
+    """The most frequent of the values given (the least of those tied)."""
     vals = [v for v in values if v is not None]
-    if not vals:
-        return None
-    u, c = np.unique(vals, return_counts=True)
-    return int(u[np.argmax(c)])
+    return int(min(statistics.multimode(vals))) if vals else None
 
 
 def variant_stats(recs: Sequence) -> dict:
@@ -115,10 +114,6 @@ def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> d
     return out
 
 
-def _per_face(records, variant):
-    return {r.face_name: r for r in records if r.variant == variant and r.ok}
-
-
 def muct_targets(summary: dict, records) -> dict:
     """Each target of the issue for DLT-S-λ once ``wall_time_s`` is in ``summary``: the figure, the
     bound, met or not (None: not measurable here)."""
@@ -141,9 +136,8 @@ def muct_targets(summary: dict, records) -> dict:
     dlt = summary["frontal"]["variants"].get("DLT", {}) if summary["frontal"]["faces"] else {}
     ratio = (fr["mse_px2"] / dlt["mse_px2"]) if fr.get("mse_px2") and dlt.get("mse_px2") else None
     target("mse_frontal_vs_dlt", ratio, "mse_frontal_vs_dlt", at_most=True)
-    a, b = _per_face(records, "A6-WP"), _per_face(records, DEFAULT_VARIANT)
-    both = [n for n in b if n in a]
-    frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
+    a, b = ({r.face_name: r.mse_px2 for r in records if r.variant == v and r.ok} for v in ("A6-WP", DEFAULT_VARIANT))
+    frac = stat(np.mean, [b[n] < a[n] for n in b if n in a])
     target("mse_below_a6_wp_faces", frac, "mse_below_a6_wp_faces")
     icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
     known = all(x is not None for x in icc.values())

@@ -205,9 +205,7 @@ def plot_sweep(summary: dict, name: str, path: Path) -> Path:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
     for (metric, title), ax in zip(panels, free, strict=True):
         for v, items in per.items():
-            xs = [it[key] for it in items]
-            ys = [np.nan if it[metric] is None else it[metric] for it in items]
-            ax.plot(xs, ys, "o-", label=v)
+            ax.plot([it[key] for it in items], np.array([it[metric] for it in items], float), "o-", label=v)
         items = next(iter(per.values()))
         if metric == "mse_px2" and synthetic and name == "noise":
             ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
@@ -520,10 +518,8 @@ def plot_muct_cameras(summary: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
     xs = np.arange(len(cams))
     for v in summary["variants"]:
-        med = [cams[c]["variants"][v]["mse_px2_median"] for c in cams]
-        fold = [cams[c]["variants"][v]["e_flip_trial_fraction"] for c in cams]
-        axes[0].plot(xs, [np.nan if m is None else m for m in med], marker="o", label=v)
-        axes[1].plot(xs, [np.nan if f is None else 100 * f for f in fold], marker="o", label=v)
+        for ax, key, scale in ((axes[0], "mse_px2_median", 1), (axes[1], "e_flip_trial_fraction", 100)):
+            ax.plot(xs, scale * np.array([cams[c]["variants"][v][key] for c in cams], float), marker="o", label=v)
     for ax, title in ((axes[0], "median MSE (px²)"), (axes[1], "faces folded (%)")):
         ax.set_xticks(xs, [f"camera {c}" for c in cams])
         ax.set_title(title)
@@ -541,15 +537,14 @@ def plot_muct_consistency(summary: dict, path: Path) -> Path:
     cons = summary["consistency"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     xs = np.arange(len(variants))
-    icc = [summary["variants"][v]["identity_icc"] for v in variants]
-    axes[0].bar(xs, [np.nan if x is None else x for x in icc])
+    axes[0].bar(xs, np.array([summary["variants"][v]["identity_icc"] for v in variants], float))
     axes[0].set_title("identity: mean ICC of the shape units (higher = better)")
     axes[0].set_ylim(0, 1)
     pairs = sorted({p for v in variants for p in cons[v]["rig"]["pairs"]})
     w = 0.8 / max(len(pairs), 1)
     for k, pname in enumerate(pairs):
-        sd = [cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants]
-        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, [np.nan if x is None else x for x in sd], w, label=pname)
+        sd = np.array([cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants], float)
+        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, sd, w, label=pname)
     axes[1].set_title("rig: SD of yaw(camera) − yaw(a) over subjects (°)")
     if pairs:
         axes[1].legend(fontsize=7)
