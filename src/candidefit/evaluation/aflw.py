@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import struct
 import time
+import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property, partial
@@ -29,9 +30,12 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
+from candidefit.evaluation.bench import eos_landmarks, eos_setup
 from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.detectors import installed_detectors
 from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, provenance, stat
-from candidefit.geometry.rotations import euler_from_rotation
+from candidefit.fit.fitter import Fitters
+from candidefit.geometry.rotations import axis_angle_from_euler, euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -122,8 +126,6 @@ def _jaw_vertices(v: np.ndarray, contour: Sequence[int], chin: int) -> list[int]
 def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
     """The 68 iBUG points (68, 3, mm) of the Surrey Face Model's mean shape, read without eos (NaN: the
     inner mouth corners 61, 65, which have no vertex); InputError naming a missing or malformed file."""
-    import tomllib
-
     eos_dir = Path(eos_dir)
     try:
         mean = _sfm_mean(eos_dir / "sfm_shape_3448.bin")
@@ -177,8 +179,6 @@ def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -
     :data:`PNP_RESTART_YAWS` in front, None when there is none."""
     import cv2
 
-    from candidefit.geometry.rotations import axis_angle_from_euler
-
     use = np.all(np.isfinite(points3d), axis=1) & np.all(np.isfinite(landmarks), axis=1)
     X = np.ascontiguousarray(points3d[use], dtype=np.float64)
     x = np.ascontiguousarray(landmarks[use], dtype=np.float64)
@@ -205,14 +205,10 @@ class _AflwWorker:
 
     @cached_property
     def fitters(self):
-        from candidefit.fit.fitter import Fitters
-
         return Fitters(self.model)
 
     @cached_property
     def eos(self):
-        from candidefit.evaluation.bench import eos_setup
-
         return eos_setup(self.eos_dir)
 
     @cached_property
@@ -231,8 +227,6 @@ def _timed(fn) -> tuple[Any, float, str | None]:
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
-    from candidefit.evaluation.bench import eos_landmarks
-
     eos, morph, mapper, edges, contour, model_contour = worker.eos
     _, rp, _, _ = eos.fitting.fit_shape_and_pose(morph, eos_landmarks(eos, landmarks), mapper, int(size[0]),
                                                  int(size[1]), edges, contour, model_contour)
@@ -458,8 +452,6 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
     """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
     image and detector the angles and geodesic error, per detector the MAE and median; a detector not
     installed or a bad ``.mat``: left out with one warning line; no image: None."""
-    from candidefit.evaluation.detectors import installed_detectors
-
     truths = _photo_truths(folder, warn)
     if not truths:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))

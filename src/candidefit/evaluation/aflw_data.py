@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.evaluation.datafile import SkippedRow, good_rows, number, point_outside, skip_row
+from candidefit.model.frame import R_HEAD
 
 __all__ = [
     "AFLW_SETS",
@@ -88,8 +89,6 @@ def aflw_pose_of_result(result) -> np.ndarray | None:
     """AFLW's rotation of a candidefit fit's head pose (``result.pose``), None without one:
     the head frame's rotation (the camera's ``rotation`` @ :data:`~candidefit.model.frame.R_HEAD`,
     what the reported yaw/pitch/roll describe) through :func:`aflw_rotation_from_camera`."""
-    from candidefit.model.frame import R_HEAD
-
     if result.pose is None:
         return None
     return aflw_rotation_from_camera(np.asarray(result.pose.camera.R, float) @ R_HEAD)

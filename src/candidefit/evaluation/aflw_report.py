@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from candidefit.evaluation.aflw import PoseRecord
 from candidefit.evaluation.aflw_data import angle_error_deg
 from candidefit.evaluation.report import (
     _cells,
@@ -208,8 +209,6 @@ def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
 def write_aflw_report(summary: dict, records, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md, results.json, records.csv (the standard errors in three columns ``se_yaw``,
     ``se_pitch``, ``se_roll``) and the three plots into ``out_dir`` (created if missing)."""
-    from candidefit.evaluation.aflw import PoseRecord
-
     figures = {"geodesic": partial(plot_aflw_geodesic, records, summary), "yaw_bins": partial(plot_aflw_bins, summary),
                "pitch_error": partial(plot_aflw_pitch, records, summary)}
     names = [f.name for f in fields(PoseRecord) if f.name != "se"]

@@ -13,12 +13,15 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.synthetic import generate_faces
+from candidefit.fit.camera_step import head_pose
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import worker_cpu_seconds
 
@@ -108,8 +111,6 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
     (:func:`candidefit.fit.camera_step.head_pose` of the face's fit) and of the fit with its pose."""
-    from candidefit.fit.camera_step import head_pose
-
     fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
     pose, both = [], []
     for f in faces:
@@ -151,8 +152,6 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
     """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (``progress(name)`` after
     each), the head pose's, the ``fit_many`` throughput (``jobs`` empty: none) and with ``eos_dir`` eos's."""
-    from threadpoolctl import threadpool_limits
-
     scheme, faces = benchmark_faces(model, n, seed)
     methods = list(methods or METHODS)
     out: dict = {**provenance(model), "faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1,
@@ -230,8 +229,6 @@ def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZ
     if setup is None or not faces:
         return None
     eos, morph, mapper, edges, contour, model_contour = setup
-    from threadpoolctl import threadpool_limits
-
     times: dict[str, list] = {"eos": [], "eos_wall": [], "eos_no_contour": [], "eos_no_contour_wall": []}
     with threadpool_limits(limits=1):
         for f in faces:
@@ -258,10 +255,6 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     """eos's ``fit_shape_and_pose`` and DLT-S-lambda side by side on the annotated points of every
     ``.pts`` file in ``images_dir``: ``{"eos_ms_median", "candidefit_ms_median", "faces",
     "repeat"}`` (CPU, median over photos), or None without eos-py or a ``.pts`` file."""
-    from threadpoolctl import threadpool_limits
-
-    from candidefit.io.landmarks import read_landmarks
-
     faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
     with one_cpu():
         eos = run_eos_on_faces(eos_dir, faces, repeat, image_size=None)

@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from candidefit.errors import InputError
+from candidefit.evaluation.protocol import folder_photos, provenance
 from candidefit.fit.schemes import get_scheme, ibug68, shared_vertex_points
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 
 __all__ = ["compare_detectors", "landmark_error", "installed_detectors"]
@@ -47,8 +49,6 @@ def compare_detectors(images: Path, model: CandideModel, detectors: tuple[str, .
     line to ``warn``), with its fit: ``rows`` (``image``, ``detector``, ``scheme``, ``faces``,
     ``detection_s``, ``landmarks_s``, ``fit_s``, ``landmark_error`` or None, ``rmse_px``,
     ``e_flip``) and ``detectors``."""
-    from candidefit.evaluation.protocol import folder_photos, provenance
-    from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detectors import detector_scheme
     from candidefit.photo.imaging import read_image
     from candidefit.photo.pipeline import fit_image

@@ -3,6 +3,7 @@ identity transfer (``identity_transfer`` of ``candidefit evaluate muct``; docs/r
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections import defaultdict
 from collections.abc import Callable, Sequence
@@ -10,7 +11,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from candidefit.evaluation.consistency import intraclass_correlation
-from candidefit.evaluation.muct_data import MUCT_CAMERAS, MUCT_IMAGE_SIZE, MuctFace
+from candidefit.evaluation.muct_data import MUCT_CAMERAS, MUCT_IMAGE_SIZE, MuctFace, read_muct, select_faces
 from candidefit.evaluation.synthetic import SyntheticGenerator, face_seeds
 from candidefit.fit.fitter import Fitter, Fitters
 from candidefit.fit.person import PersonView
@@ -157,10 +158,6 @@ def muct_identity(config, model=None, progress: Callable[[int, int], None] | Non
     """:func:`identity_transfer` of the faces of a MUCT evaluation (``config``: its validated
     :class:`~candidefit.evaluation.protocol.EvaluationConfig`: the file, subset, face count and
     jobs), fitted with the default options; its ``wall_time_s`` added."""
-    import time
-
-    from candidefit.evaluation.muct_data import read_muct, select_faces
-
     t0 = time.perf_counter()
     data = read_muct(config.muct, warn=lambda line: None)  # the evaluation has reported the skipped rows
     out = identity_transfer(select_faces(data.faces, config.subset, config.faces), Fitters(model),

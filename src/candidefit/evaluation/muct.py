@@ -20,6 +20,7 @@ from candidefit.evaluation.consistency import (
 )
 from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
 from candidefit.evaluation.protocol import _pct_lower, estimable_counts, stat
+from candidefit.evaluation.synthetic import max_displacement
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "muct_targets", "variant_stats", "fit_params"]
 
@@ -155,8 +156,6 @@ def muct_targets(summary: dict, records) -> dict:
 def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
     """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and parameters)
     and the data's ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces, ``rows``)."""
-    from candidefit.evaluation.synthetic import max_displacement
-
     variants = list(config.variants)
     block = _block(records, variants)
     names = {r.face_name: _parts(r.face_name) for r in records}

@@ -8,6 +8,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,9 @@ import numpy as np
 
 from candidefit.errors import whole_number
 from candidefit.evaluation.consistency import mirror_unit_pairs, unmirrored_shapes
+from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
+from candidefit.evaluation.protocol import provenance, vertex_mse
+from candidefit.evaluation.report import _plt, _save, commit_run, markdown_table
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
@@ -120,8 +124,6 @@ class _StudyWorker:
     Fitters, the two schemes, the three sets of faces and the model's mirror of the units."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
-        from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
-
         self.model = model
         self.muct = muct68()
         faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces  # skipped rows: not ours
@@ -142,8 +144,6 @@ class _StudyWorker:
 
 def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     """The measures (module docstring) of one configuration, on the worker's faces."""
-    from candidefit.evaluation.protocol import vertex_mse
-
     model, kw = d.model, config.options()
     t0 = time.perf_counter()
     frontal = [d.fit_muct(f, kw) for f in d.frontal]
@@ -191,8 +191,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     for r in rows:
         r["frontal_below_a6_wp"] = None if ref is None else float(np.mean(
             np.array(r["frontal_mse_per_face"]) < np.array(ref["frontal_mse_per_face"])))
-    from candidefit.evaluation.protocol import provenance
-
     return {**provenance(model), "rows": rows, "frontal_faces": len(data.frontal), "camera_faces": len(data.cameras),
             "camera_subjects": len({f.info.subject for f in data.cameras}),
             "synthetic_faces": trials, "seed": seed, "subject_step": subject_step,
@@ -203,8 +201,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
 
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""
-    from candidefit.evaluation.report import markdown_table
-
     headers = ["configuration", "frontal MSE px²", "below A6-WP", "fold-free frontal", "fold-free all cameras",
                "identity spread", "identity ICC", "synthetic vertex_mse", "synthetic fold-free", "ms/fit"]
     rows = [[r["label"], f"{r['frontal_mse']:.2f}",
@@ -221,8 +217,6 @@ def _special(row: dict) -> bool:
 
 
 def _plot(study: dict, path: Path) -> Path:
-    from candidefit.evaluation.report import _plt, _save
-
     plt = _plt()
     rows = study["rows"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
@@ -267,10 +261,7 @@ def _plot(study: dict, path: Path) -> Path:
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:
     """Write ``prior_study.md``, (with matplotlib) ``prior_pareto.png`` and ``prior_study.json`` into
     ``out_dir`` as one set (:func:`candidefit.evaluation.report.commit_run`); returns the paths written."""
-    from functools import partial
     from importlib.util import find_spec
-
-    from candidefit.evaluation.report import commit_run
 
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:

@@ -5,7 +5,9 @@ by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_note
 from __future__ import annotations
 
 import math
+import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -13,8 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.identity import muct_identity
+from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     SyntheticGenerator,
@@ -27,10 +32,13 @@ from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import Experiment, FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
-from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
 from candidefit.geometry.alignment import similarity_align
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
+from candidefit.util.files import LANDMARK_MAX_BYTES, check_regular_file
+from candidefit.util.jsonable import to_jsonable
 from candidefit.util.paths import shared_dir
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -123,8 +131,6 @@ class EvaluationConfig:
 
     def _check_weights(self) -> None:
         """λ_t, the noise, λ_c and the sweeps' values: one InputError naming the first bad one."""
-        from candidefit.fit.subsets import check_lambda_c
-
         for name, v in [("lambda_t", self.lambda_t), ("noise_px", self.noise_px)] + [
                 (sweep, x) for sweep in ("lambda_t_sweep", "noise_sweep") for x in getattr(self, sweep)]:
             if not (math.isfinite(v) and v >= 0):
@@ -138,9 +144,6 @@ class EvaluationConfig:
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
-        from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
-        from candidefit.util.files import LANDMARK_MAX_BYTES, check_regular_file
-
         if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
@@ -157,8 +160,6 @@ class EvaluationConfig:
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
-        from candidefit.util.jsonable import to_jsonable
-
         d = to_jsonable(asdict(self))  # tuples as lists, the synthetic ranges as a dict
         d.update({k: None if d[k] is None else str(d[k]) for k in ("images", "muct")})
         synthetic = d.pop("synthetic")  # last, as the reports have it
@@ -372,9 +373,6 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
     """The ``annotated`` faces of a folder's photos (each ``.pts``), then the ``dlib`` group (every face
     ``detector`` finds, "auto": dlib's, None: none); InputError for a malformed ``.pts`` or no annotation."""
-    import warnings
-
-    from candidefit.io.landmarks import read_landmarks
     from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
     from candidefit.photo.imaging import read_image
 
@@ -453,15 +451,11 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
 
 def _cpu_seconds() -> float:
     """User + system CPU time of this process and its finished children (the workers), s."""
-    import os
-
     return sum(os.times()[:4])
 
 
 def _load_average() -> float | None:
     """The 1-minute load average (None where the system has none)."""
-    import os
-
     try:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
@@ -470,8 +464,6 @@ def _load_average() -> float | None:
 
 def provenance(model: CandideModel) -> dict:
     """What made a run, at the top of its JSON: ``candidefit_version`` and the model's ``model_fingerprint``."""
-    from candidefit._version import versioned
-
     return versioned({"model_fingerprint": model.fingerprint})
 
 
@@ -527,7 +519,6 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
-        from candidefit.evaluation.identity import muct_identity
         from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)

@@ -8,12 +8,18 @@ import io
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import fields
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from candidefit.evaluation.identity import identity_tables
+from candidefit.evaluation.protocol import FitConfig, FitRecord
+from candidefit.io.fileset import FileSet, listed_files
 from candidefit.util.atomic import atomic_path, cannot_write
+from candidefit.util.jsonable import to_jsonable
+from candidefit.util.paths import shown_path
 
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
@@ -126,8 +132,6 @@ def _save(fig, path: Path) -> Path:
 
 def _main_records(records, summary):
     """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
-    from candidefit.evaluation.protocol import FitConfig
-
     noise = summary["noise_px"]
     out = {}
     for v in summary["variants"]:
@@ -267,10 +271,6 @@ def table_csv(header: Sequence[str], rows: Iterable[Sequence]) -> str:
 
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
-    from dataclasses import fields
-
-    from candidefit.evaluation.protocol import FitRecord
-
     names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
     return table_csv(names, ([getattr(r, n) for n in names] for r in records))
 
@@ -280,16 +280,12 @@ _RUN_FILES = re.compile(r"(report|prior_study)\.md|records\.csv|\w+\.png")
 
 
 def _run_set(folder: Path, manifest: str):
-    from candidefit.io.fileset import FileSet
-
     return FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None,
                    marks=("candidefit_version", "model_fingerprint"))
 
 
 def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report: str = "report.md") -> None:
     """Refuse before any work what :func:`commit_run` would refuse after it (InputError naming the file)."""
-    from candidefit.io.fileset import listed_files
-
     folder = Path(out_dir)
     if folder.is_dir():
         with _run_set(folder, manifest) as files:  # the manifest checked (and read) here, and once below
@@ -304,8 +300,6 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
     ``NAME.png`` (``figures``: name -> plot of a path), ``texts(plots)`` (file name -> text), the JSON
     ``manifest`` last; the previous set's files this one lacks are removed. Returns the paths written."""
     from candidefit.photo.outputs import write_set_file
-    from candidefit.util.jsonable import to_jsonable
-    from candidefit.util.paths import shown_path
 
     folder = Path(out_dir)
     try:
@@ -479,8 +473,6 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
              "–" if t["met"] is None else ("met" if t["met"] else "MISSED")] for k, t in tg.items()])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
-        from candidefit.evaluation.identity import identity_tables
-
         out.update(identity_tables(it))
     return out
 

@@ -6,16 +6,23 @@ from __future__ import annotations
 
 import math
 import tempfile
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from candidefit.errors import whole_number
+from candidefit.errors import InputError, whole_number
+from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
+from candidefit.evaluation.protocol import provenance
+from candidefit.evaluation.report import commit_run, markdown_table
+from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
+from candidefit.fit.ties import unit_ties
 from candidefit.model.candide import CandideModel
 
 __all__ = ["UNIT_CORRELATES", "NO_CORRELATE", "CLIPS", "face_points", "correlates", "missing_correlates",
@@ -256,9 +263,6 @@ def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool,
                reported: Experiment | None = None) -> list[FitResult]:
     """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or
     as reported (with the research settings ``reported``, if given)."""
-    from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE
-    from candidefit.fit.fitter import Fitters
-
     fitters = Fitters(model)
     experiment = Experiment(untied_units=True) if untied else reported or Experiment()
     out = []
@@ -267,11 +271,6 @@ def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool,
         if progress is not None and k % 50 == 0:
             progress(k + (0 if untied else len(faces)), 2 * len(faces))
     return out
-
-
-def _fit_figures(results: list[FitResult]) -> dict:
-    return {"mean_mse_px2": float(np.mean([r.diagnostics.mse_px2 for r in results])),
-            "fold_free_pct": 100.0 * float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
 
 
 def check_faces(faces: int | None) -> None:
@@ -283,13 +282,8 @@ def check_faces(faces: int | None) -> None:
 def muct_semantics(model: CandideModel, faces: int | None = None,
                    progress: Callable[[int, int | None], None] | None = None, muct=None,
                    experiment: Experiment | None = None, warn: Callable[[str], None] = lambda line: None) -> dict:
-    """The units against their correlates on the MUCT faces, within each subject (its mean over its
-    images subtracted): as the paper's procedure fits them (``fitted``) and as reported (``reported``,
-    with the research settings ``experiment`` if given); ``warn``: each skipped row of the table, faces
-    asked beyond the data's."""
-    from candidefit.evaluation.datafile import fewer_faces
-    from candidefit.evaluation.muct_data import read_muct
-
+    """The units against their correlates on the MUCT faces within each subject, as the paper fits them
+    (``fitted``) and as reported (``reported``, with the research settings ``experiment``)."""
     check_faces(faces)
     scheme = get_scheme("muct68", model)
     data = read_muct(muct, scheme, warn=warn)
@@ -303,7 +297,8 @@ def muct_semantics(model: CandideModel, faces: int | None = None,
         corr = [correlates(face_points(f.landmarks, f.scheme(scheme), r)) for f, r in zip(chosen, results, strict=True)]
         out[key] = _unit_rows(model, np.array([r.parameters.a for r in results]), corr, _reported(model, results),
                               subjects)
-        out[key + "_fit"] = _fit_figures(results)
+        out[key + "_fit"] = {"mean_mse_px2": float(np.mean([r.diagnostics.mse_px2 for r in results])),
+                             "fold_free_pct": 100.0 * float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
     return out
 
 
@@ -406,7 +401,6 @@ def video_semantics(model: CandideModel, clips: Sequence[str] = CLIPS,
     """:func:`clip_semantics` of every clip with every detector (a detector not installed: one warning,
     left out); ``progress(frames, None)``: the frames tracked so far, of every clip; ``experiment``:
     research settings of the tracking fits."""
-    from candidefit.errors import InputError
     from candidefit.photo.detectors import detector_scheme
 
     out: dict = {}
@@ -447,9 +441,6 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
     """``evaluate semantics``: :func:`muct_semantics` (``faces``: the first N), :func:`video_semantics`,
     the per-unit table ``units`` (reported units), the ties of each scheme and the units without a
     correlate; ``experiment``: research settings of the reported fits (docs/scripts/unit_preference.py)."""
-    import time
-
-    from candidefit.fit.ties import unit_ties
     from candidefit.photo.imaging import count_video_frames
     from candidefit.util.paths import shared_dir
 
@@ -473,8 +464,6 @@ def run_semantics(model: CandideModel, faces: int | None = None, clips: Sequence
         ids = model.animation_unit_ids
         ties[name] = {ids[n]: [{"unit": ids[j], "correlation": round(t.tied[j][1], 3)} for j in js]
                       for n, js in t.groups().items()}
-    from candidefit.evaluation.protocol import provenance
-
     return {**provenance(model), "units": _by_unit(sets), "muct": muct, "videos": videos, "ties": ties,
             "no_correlate": NO_CORRELATE,
             "aflw2000": "left out: one photo per person, so there is no within-person reference",
@@ -488,8 +477,6 @@ def _num(v, fmt: str = "+.2f") -> str:
 def semantics_table(summary: dict) -> str:
     """The Markdown tables of :func:`run_semantics`: ρ per unit and data set (``*``: right sign and
     |ρ| ≥ 0.6; MUCT beside the paper's procedure), the blinks, the ties and the units without a correlate."""
-    from candidefit.evaluation.report import markdown_table
-
     sets = ["muct"] + list(summary["videos"])
     fitted = summary["muct"]["fitted"]
     units = [[uid, u["correlate"], "+" if u["expected_sign"] > 0 else "−",
@@ -514,8 +501,6 @@ def semantics_table(summary: dict) -> str:
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
-    from candidefit.evaluation.report import commit_run
-
     head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
     return commit_run(out_dir, "results.json", summary, {},
                       lambda plots: {"report.md": head + semantics_table(summary)})

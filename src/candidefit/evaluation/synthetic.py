@@ -12,6 +12,7 @@ import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
+from candidefit.fit.contour import silhouette_points
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
 from candidefit.model.candide import CandideModel
@@ -258,8 +259,6 @@ class SyntheticGenerator:
                         clean: np.ndarray) -> np.ndarray:
         """``clean`` with the contour feature points ``points`` moved onto the projected outline
         of the face ``v`` (step 5, :func:`candidefit.fit.contour.silhouette_points`)."""
-        from candidefit.fit.contour import silhouette_points
-
         centre = camera.project(v[self._used].mean(axis=0)[None])[0]
         out = clean.copy()
         out[points] = silhouette_points(setup, camera, p, centre)
