@@ -260,10 +260,9 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
             res, ms, err = _timed(lambda v=v, lm=lm: worker.fitters.fit_landmarks(lm, "ibug68", image_size=size,
                                                                                 method=v))
             out.append(_record(face, s, v, None if res is None else aflw_pose_of_result(res), ms, err, res))
-        if "eos" in worker.baselines:
-            out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
-        if "solvepnp" in worker.baselines:
-            out.append(_record(face, s, "solvepnp", *_timed(lambda lm=lm: _pnp_pose(worker, lm, size))))
+        for name, pose in (("eos", _eos_pose), ("solvepnp", _pnp_pose)):
+            if name in worker.baselines:
+                out.append(_record(face, s, name, *_timed(lambda lm=lm, pose=pose: pose(worker, lm, size))))
     return out
 
 

@@ -24,36 +24,25 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     coincident ones, the one whose neighbours mirror the vertex's): ``m[i]``, ``i`` on the midline,
     −1 where none."""
     v = np.asarray(model.vertices, dtype=float)
-    T = np.asarray(model.triangles)
     neighbours: list[set[int]] = [set() for _ in range(len(v))]
-    for a, b, c in T:
-        neighbours[a] |= {b, c}
-        neighbours[b] |= {a, c}
-        neighbours[c] |= {a, b}
+    for tri in np.asarray(model.triangles).tolist():
+        for a in tri:
+            neighbours[a].update(b for b in tri if b != a)
+
+    def near(p: np.ndarray, q: np.ndarray) -> np.ndarray:  # (len(p), len(q)): within tol on every axis
+        return np.all(np.abs(p[:, None, :] - q[None, :, :]) <= tol, axis=2)
+
+    at_mirror = near(v * _FLIP_X, v)
     out = np.full(len(v), -1, dtype=np.int64)
-    for i in range(len(v)):
-        cand = np.flatnonzero(np.all(np.abs(v - v[i] * _FLIP_X) <= tol, axis=1))
-        if cand.size == 0:
-            continue
+    for i, row in enumerate(at_mirror):
+        cand = np.flatnonzero(row)
         if cand.size == 1:
             out[i] = cand[0]
-            continue
-        mirrored = v[sorted(neighbours[i])] * _FLIP_X if neighbours[i] else np.zeros((0, 3))
-
-        def overlap(j, mirrored=mirrored):
-            own = v[sorted(neighbours[j])] if neighbours[j] else np.zeros((0, 3))
-            if not len(own) or not len(mirrored):
-                return 0
-            d = np.abs(mirrored[:, None, :] - own[None, :, :]).max(axis=2)
-            return int(np.sum(d.min(axis=1) <= tol))
-
-        scores = [overlap(j) for j in cand]
-        best = int(np.argmax(scores))
-        # prefer the vertex itself when it ties (a midline duplicate maps to itself)
-        if i in cand and scores[cand.tolist().index(i)] == scores[best]:
-            out[i] = i
-        else:
-            out[i] = cand[best]
+        elif cand.size > 1:  # coincident vertices: the one whose neighbours mirror i's, i itself on a tie
+            mirrored = v[sorted(neighbours[i])] * _FLIP_X
+            scores = [int(near(mirrored, v[sorted(neighbours[j])]).any(axis=1).sum()) for j in cand]
+            best = max(scores)
+            out[i] = i if i in cand and scores[cand.tolist().index(i)] == best else cand[scores.index(best)]
     return out
 
 

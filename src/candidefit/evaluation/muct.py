@@ -160,11 +160,8 @@ def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
     block = _block(records, variants)
     names = {r.face_name: _parts(r.face_name) for r in records}
     frontal_names = {n for n, i in names.items() if i.camera == "a" and not i.mirrored}
-    cameras = {}
-    for c in MUCT_CAMERAS:
-        recs = [r for r in records if names[r.face_name].camera == c]
-        if recs:
-            cameras[c] = _block(recs, variants)
+    cameras = {c: _block(recs, variants) for c in MUCT_CAMERAS
+               if (recs := [r for r in records if names[r.face_name].camera == c])}
     mirror = mirror_unit_pairs(model)
     d_s = max_displacement(model.S, model.n_vertices)
     d_a = max_displacement(model.A, model.n_vertices)

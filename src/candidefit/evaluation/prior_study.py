@@ -142,32 +142,30 @@ class _StudyWorker:
                                           image_size=face.image_size, **kw)
 
 
+def _mse_fold_free(name: str, results) -> dict:
+    return {f"{name}_mse": float(np.mean([r.diagnostics.mse_px2 for r in results])),
+            f"{name}_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
+
+
 def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     """The measures (module docstring) of one configuration, on the worker's faces."""
     model, kw = d.model, config.options()
     t0 = time.perf_counter()
     frontal = [d.fit_muct(f, kw) for f in d.frontal]
     cams = [d.fit_muct(f, kw) for f in d.cameras]
+    syn = [d.fitters.fit_landmarks(f.landmarks, d.ibug, model, image_size=f.image_size, contour=f.contour, **kw)
+           for f in d.synthetic]
     used = model.used_vertices
-    vmse, smse, sflip = [], [], []
-    for face in d.synthetic:
-        r = d.fitters.fit_landmarks(face.landmarks, d.ibug, model, image_size=face.image_size,
-                                    contour=face.contour, **kw)
-        vmse.append(vertex_mse(r.mesh.v_hat[used], face.v_true[used]))
-        smse.append(r.diagnostics.mse_px2)
-        sflip.append(r.diagnostics.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
     shapes = unmirrored_shapes([r.parameters.s for r in cams], [f.info.mirrored for f in d.cameras], d.mirror)
     subjects = [f.info.subject for f in d.cameras]
     return {**asdict(config), "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
-            "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
-            "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
+            **_mse_fold_free("frontal", frontal),
             "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
-            "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
-            "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
+            **_mse_fold_free("cameras", cams),
             "identity_spread": identity_spread(shapes, subjects, ds), "identity_icc": identity_icc(shapes, subjects),
-            "synthetic_mse": float(np.mean(smse)), "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
-            "vertex_mse": float(np.mean(vmse)),
+            **_mse_fold_free("synthetic", syn), "vertex_mse": float(np.mean(
+                [vertex_mse(r.mesh.v_hat[used], f.v_true[used]) for f, r in zip(d.synthetic, syn, strict=True)])),
             "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
             "wall_s": time.perf_counter() - t0}
 

@@ -126,7 +126,7 @@ class EvaluationConfig:
             if not images.is_dir():
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
-        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+        return replace(self, variants=names, images=images, synthetic=syn,
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:

@@ -142,8 +142,7 @@ def _main_records(records, summary):
 
 def _groups(summary: dict) -> list:
     """The groups of real faces present (``[None]``: one pooled set, e.g. synthetic data)."""
-    groups = list(summary.get("groups") or {})
-    return groups if groups else [None]
+    return list(summary.get("groups") or {}) or [None]
 
 
 def _mse_eflip_boxes(plt, per: dict, figsize, note: str, **boxplot):
