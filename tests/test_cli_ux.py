@@ -528,7 +528,8 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
     from candidefit.io.landmarks import read_landmarks
     from candidefit.util.workers import map_in_workers
 
-    worker = _EvaluationWorker(model)
+    scheme = get_scheme("ibug68", model)
+    worker = _EvaluationWorker(model, scheme)
     real_fit, calls = worker.fitters.fit_landmarks, []
 
     def slow_first(*args, **kw):
@@ -538,11 +539,10 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
         return real_fit(*args, **kw)
 
     worker.fitters.fit_landmarks = slow_first
-    scheme = get_scheme("ibug68", model)
     face = RealFace("einstein.jpg", read_landmarks(shared_dir / "images" / "einstein.pts"), (817, 1024), "annotated")
     configs = fit_configs(EvaluationConfig(data="real", sweeps=False, variants=("A6", "DLT-S-lambda")))
     # as run_evaluation runs its tasks: the worker's first task once, untimed, before the timed ones
-    [(_, records)] = map_in_workers(_run_task, [("real", 0, face, scheme, None, configs)], 1, worker, warm_up=True)
+    [(_, records)] = map_in_workers(_run_task, [("real", 0, face, scheme, configs)], 1, worker, warm_up=True)
     assert [r.variant for r in records] == ["A6", "DLT-S-lambda"] and all(r.ok for r in records)
     assert max(r.time_ms for r in records) < 400 and len(calls) == 4
 

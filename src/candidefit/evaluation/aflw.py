@@ -202,10 +202,7 @@ class _AflwWorker:
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
-
-    @cached_property
-    def fitters(self):
-        return Fitters(self.model)
+        self.fitters = Fitters(model)
 
     @cached_property
     def eos(self):

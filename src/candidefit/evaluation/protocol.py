@@ -10,6 +10,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -409,24 +410,21 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # --- Running --------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
-    """A worker's model, Fitters and synthetic generators (made at their first face)."""
+    """A worker's model, Fitters and the generator of its synthetic faces (made at the first one)."""
 
-    def __init__(self, model: CandideModel):
-        self.model = model
+    def __init__(self, model: CandideModel, scheme: LandmarkScheme, synthetic: SyntheticConfig | None = None):
+        self.model, self.scheme, self.synthetic = model, scheme, synthetic
         self.fitters = Fitters(model)
-        self.generators: dict[tuple, SyntheticGenerator] = {}
 
-    def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
-        gen = self.generators.get((scheme, config))
-        if gen is None:
-            gen = self.generators[(scheme, config)] = SyntheticGenerator(self.model, scheme, config)
-        return gen
+    @cached_property
+    def generator(self) -> SyntheticGenerator:
+        return SyntheticGenerator(self.model, self.scheme, self.synthetic)
 
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
-    """``(index, records)`` of a task ``(kind, index, payload, scheme, synthetic config, configs)``."""
-    kind, index, payload, scheme, syn_config, configs = task
-    face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
+    """``(index, records)`` of a task ``(kind, index, payload, scheme, configs)``."""
+    kind, index, payload, scheme, configs = task
+    face = worker.generator.face(payload, index) if kind == "synthetic" else payload
     return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
                                 with_params=kind == "muct")
 
@@ -441,7 +439,7 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
     chosen = {f.name for f in faces}
     protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
     tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera),
-              f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
+              f.scheme(scheme), configs) for i, f in enumerate(faces)]
     # faces with the same available points share one prepared setup: run them together
     tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
     info = {"path": str(data.path), "skipped": [str(s) for s in data.skipped], "protocol": protocol,
@@ -502,7 +500,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     muct_info = None
     tasks: list[tuple]
     if config.data == "synthetic":
-        tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
+        tasks = [("synthetic", i, ss, scheme, configs)
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
     elif config.data == "muct":
         tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
@@ -511,10 +509,11 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     else:
         assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
-        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
+        tasks = [("real", i, f, scheme, configs) for i, f in enumerate(faces)]
     total = len(tasks)
+    worker = _EvaluationWorker(model, scheme, config.synthetic)
     # one face per chunk: a face's task is tens of fits, and the progress goes face by face
-    done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=_EvaluationWorker(model),
+    done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=worker,
                           chunk_size=1, progress=progress, warm_up=True)
     results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])

@@ -455,10 +455,10 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
         [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
-        keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")
         out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"],
-            [[v, *_cells(s, keys), _failed(s)] for v, s in fr["variants"].items()])
+            [[v, *_cells(s, ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")),
+              _failed(s)] for v, s in fr["variants"].items()])
     cams = summary["cameras"]
     if cams:
         heads = ["variant"] + [f"{c} ({b['faces']})" for c, b in cams.items()]
