@@ -9,7 +9,7 @@ import os
 import statistics
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
@@ -129,11 +129,8 @@ def one_cpu() -> Iterator[int | None]:
         return
     before = os.sched_getaffinity(0)
     cpu = None
-    try:
-        with open("/proc/self/stat", encoding="ascii") as fh:  # field 39: the CPU it last ran on
-            cpu = int(fh.read().rsplit(")", 1)[1].split()[36])
-    except (OSError, ValueError, IndexError):
-        cpu = min(before)
+    with suppress(OSError, ValueError, IndexError), open("/proc/self/stat", encoding="ascii") as fh:
+        cpu = int(fh.read().rsplit(")", 1)[1].split()[36])  # field 39: the CPU it last ran on
     if cpu not in before:
         cpu = min(before)
     try:
