@@ -132,12 +132,9 @@ def _save(fig, path: Path) -> Path:
 
 def _main_records(records, summary):
     """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
-    noise = summary["noise_px"]
-    out = {}
-    for v in summary["variants"]:
-        c = FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], noise)
-        out[v] = [r for r in records if r.config == c]
-    return out
+    configs = {v: FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], summary["noise_px"])
+               for v in summary["variants"]}
+    return {v: [r for r in records if r.config == c] for v, c in configs.items()}
 
 
 def _groups(summary: dict) -> list:

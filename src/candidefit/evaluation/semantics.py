@@ -184,12 +184,7 @@ def correlates(points: dict[int, np.ndarray]) -> dict[str, float]:
     >>> round(correlates(pts)["lid_gap"], 3)
     0.21
     """
-    out = {}
-    for name, fn in _CORRELATES.items():
-        v = fn(points)
-        if v is not None and math.isfinite(v):
-            out[name] = v
-    return out
+    return {name: v for name, fn in _CORRELATES.items() if (v := fn(points)) is not None and math.isfinite(v)}
 
 
 def missing_correlates(scheme: LandmarkScheme) -> dict[str, str]:

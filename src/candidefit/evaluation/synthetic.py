@@ -6,19 +6,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
 from candidefit.fit.contour import silhouette_points
+from candidefit.fit.options import FitOptions
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
+from candidefit.fit.setup import FitSetup, prepare
 from candidefit.model.candide import CandideModel
-
-if TYPE_CHECKING:
-    from candidefit.fit.setup import FitSetup
 
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")
@@ -170,9 +168,6 @@ class SyntheticGenerator:
         # jaw="silhouette": the fit's dynamic-contour setup and the feature points it moves
         self._contour: tuple[FitSetup, np.ndarray] | None = None
         if config.jaw == "silhouette":
-            from candidefit.fit.options import FitOptions
-            from candidefit.fit.setup import prepare
-
             setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
             candidates = setup.contour_candidates
             assert candidates is not None  # prepare sets them for contour="dynamic"
