@@ -598,14 +598,13 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                                 or "none"), ""]
     cons = summary["consistency"].get("DLT-S-lambda")
     if cons:
-        rows = [[k, str(p["shots"]), _fmt(p["yaw_diff_mean_deg"]), _fmt(p["yaw_diff_sd_deg"]),
-                 _fmt(p["pitch_diff_mean_deg"]), _fmt(p["pitch_diff_sd_deg"])] for k, p in cons["rig"]["pairs"].items()]
+        rows = [[k, *_cells(p, ("shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
+                                "pitch_diff_sd_deg"))] for k, p in cons["rig"]["pairs"].items()]
         if rows:
             parts += ["## Rig consistency (DLT-S-lambda)", "",
                       markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"],
                                      rows), ""]
-        rows = [[n, _fmt(u["icc"]), _fmt(u["within_over_between"]), str(u["faces"])]
-                for n, u in cons["identity"]["units"].items()]
+        rows = [[n, *_cells(u, ("icc", "within_over_between", "faces"))] for n, u in cons["identity"]["units"].items()]
         if rows:
             parts += ["## Identity consistency per shape unit (DLT-S-lambda)", "",
                       markdown_table(["shape unit", "ICC", "σw/σb", "faces"], rows), ""]

@@ -47,14 +47,11 @@ class SyntheticConfig:
 
     def validated(self) -> SyntheticConfig:
         """Check the ranges; raise :class:`InputError` naming the bad one."""
-        def finite_nonneg(name):
+        for name in ("shape_amplitude", "animation_amplitude", "yaw_range", "pitch_range",
+                     "roll_range", "offset_range", "noise_px"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-
-        for name in ("shape_amplitude", "animation_amplitude", "yaw_range", "pitch_range",
-                     "roll_range", "offset_range", "noise_px"):
-            finite_nonneg(name)
         lo, hi = self.distance_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"distance_range must satisfy 0 < low <= high, got {self.distance_range}")
