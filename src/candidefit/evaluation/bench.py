@@ -95,17 +95,12 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU and wall time per fit of ``fitter`` on ``faces`` (after one warm-up fit): median and p90
     over faces of each face's median of ``repeat`` fits, and the mean MSE and e_flip."""
     fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
-    cpu, wall, mses, flips = [], [], [], []
-    for f in faces:
-        c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
-        cpu.append(c)
-        wall.append(w)
-        mses.append(r.diagnostics.mse_px2)
-        flips.append(r.diagnostics.e_flip)
-    cpu_med, cpu_p90 = median_p90(cpu)
-    wall_med, wall_p90 = median_p90(wall)
+    timed = [_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat) for f in faces]  # (cpu, wall, fit)
+    cpu_med, cpu_p90 = median_p90(t[0] for t in timed)
+    wall_med, wall_p90 = median_p90(t[1] for t in timed)
     return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
-            "mse_px2_mean": float(np.mean(mses)), "e_flip_mean": float(np.mean(flips))}
+            "mse_px2_mean": float(np.mean([t[2].diagnostics.mse_px2 for t in timed])),
+            "e_flip_mean": float(np.mean([t[2].diagnostics.e_flip for t in timed]))}
 
 
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
