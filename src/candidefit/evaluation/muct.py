@@ -77,14 +77,9 @@ def _parts(face_name: str) -> MuctName:
 
 def fit_params(records: Sequence) -> list[FitParams]:
     """The consistency rows of the successful records (names parsed)."""
-    out = []
-    for r in records:
-        if not r.ok or r.shape is None:
-            continue
-        n = _parts(r.face_name)
-        out.append(FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored,
-                             float(r.yaw), float(r.pitch), float(r.roll), r.shape, r.animation, n.mark))
-    return out
+    return [FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored, float(r.yaw), float(r.pitch),
+                      float(r.roll), r.shape, r.animation, n.mark)
+            for r in records if r.ok and r.shape is not None for n in [_parts(r.face_name)]]
 
 
 def _block(records, variants) -> dict:

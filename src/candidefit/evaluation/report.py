@@ -412,20 +412,19 @@ def write_report(result, out_dir: str | Path, command: str | None = None) -> lis
     s, recs = result.summary, result.records
     figures: dict[str, Callable[[Path], Path]]
     if s.get("data") == "muct":
+        report = muct_markdown_report
         figures = {"distributions": partial(plot_muct_distributions, recs, s)}
         if s["cameras"]:
             figures["cameras"] = partial(plot_muct_cameras, s)
         figures["consistency"] = partial(plot_muct_consistency, s)
-        return commit_run(out_dir, "results.json", s, figures, lambda plots: {
-            "report.md": muct_markdown_report(s, plots, command), "records.csv": records_csv(recs)})
-    figures = {"boxplots": partial(plot_boxplots, recs, s)}
-    if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
-        figures["per_face"] = partial(plot_per_face, recs, s)
-    for name in SWEEPS:
-        if s.get("sweeps", {}).get(name):
-            figures[name] = partial(plot_sweep, s, name)
+    else:
+        report = markdown_report
+        figures = {"boxplots": partial(plot_boxplots, recs, s)}
+        if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
+            figures["per_face"] = partial(plot_per_face, recs, s)
+        figures.update({name: partial(plot_sweep, s, name) for name in SWEEPS if s.get("sweeps", {}).get(name)})
     return commit_run(out_dir, "results.json", s, figures, lambda plots: {
-        "report.md": markdown_report(s, plots, command), "records.csv": records_csv(recs)})
+        "report.md": report(s, plots, command), "records.csv": records_csv(recs)})
 
 
 # --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
