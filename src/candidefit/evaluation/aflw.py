@@ -295,10 +295,8 @@ def _sfm_problem(eos_dir: Path) -> str | None:
 
 def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
     ok = [r for r in recs if r.ok]
-    return {"yaw": angle_error_deg([r.yaw for r in ok], [r.yaw_gt for r in ok]),
-            "pitch": angle_error_deg([r.pitch for r in ok], [r.pitch_gt for r in ok]),
-            "roll": angle_error_deg([r.roll for r in ok], [r.roll_gt for r in ok]),
-            "geodesic": np.array([r.geodesic_deg for r in ok], float),
+    return {**{a: angle_error_deg([getattr(r, a) for r in ok], [getattr(r, f"{a}_gt") for r in ok])
+               for a in ("yaw", "pitch", "roll")}, "geodesic": np.array([r.geodesic_deg for r in ok], float),
             "abs_yaw_gt": np.abs(np.array([r.yaw_gt for r in ok], float))}
 
 
@@ -320,8 +318,7 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
-    frontal = {k: v[e["abs_yaw_gt"] < YAW_BINS[0][1]] for k, v in e.items()}
-    out["pitch_bias_frontal_deg"] = stat(np.mean, frontal["pitch"])
+    out["pitch_bias_frontal_deg"] = stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]])
     out["faces"] = len(recs)
     out["no_pose"] = int(sum(not r.ok for r in recs))
     out["errors"] = sorted({r.error for r in recs if r.error})[:5]

@@ -98,26 +98,22 @@ def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol
     scale = np.abs(D).reshape(-1, K).max(axis=0)
     flat_d = D.reshape(-1, K)
     flat_m = M.reshape(-1, K)
-    partner, sign = [], []
+    found: list[tuple[int, float]] = []  # (partner, sign) of each unit
     by_name = {side_key(n): j for j, n in enumerate(names)}
     for j in range(K):
         if scale[j] == 0:  # moves no vertex: by name, else itself
-            partner.append(by_name.get(_swap_sides(side_key(names[j])), j))
-            sign.append(1.0)
+            found.append((by_name.get(_swap_sides(side_key(names[j])), j), 1.0))
             continue
         err_p = np.abs(flat_d - flat_m[:, j:j + 1]).max(axis=0) / scale[j]
         err_n = np.abs(flat_d + flat_m[:, j:j + 1]).max(axis=0) / scale[j]
         k_p, k_n = int(np.argmin(err_p)), int(np.argmin(err_n))
         if err_p[k_p] <= rtol and err_p[k_p] <= err_n[k_n]:
-            partner.append(k_p)
-            sign.append(1.0)
+            found.append((k_p, 1.0))
         elif err_n[k_n] <= rtol:
-            partner.append(k_n)
-            sign.append(-1.0)
+            found.append((k_n, -1.0))
         else:
-            partner.append(-1)
-            sign.append(0.0)
-    return partner, sign
+            found.append((-1, 0.0))
+    return [k for k, _ in found], [s for _, s in found]
 
 
 def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
