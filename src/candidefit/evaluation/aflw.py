@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 import struct
 import time
+import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +30,12 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
+from candidefit.evaluation.bench import eos_landmarks, eos_setup
 from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.detectors import installed_detectors
 from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, provenance, stat
-from candidefit.geometry.rotations import euler_from_rotation
+from candidefit.fit.fitter import Fitters
+from candidefit.geometry.rotations import axis_angle_from_euler, euler_from_rotation
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -107,14 +111,11 @@ class PoseRecord:
         return self.error is None
 
 
-# ------------------------------------------------------------------------------------------
-# Baselines
-# ------------------------------------------------------------------------------------------
+# --- Baselines -------------------------------------------------------------------------------------
 
 def _jaw_vertices(v: np.ndarray, contour: Sequence[int], chin: int) -> list[int]:
-    """Eight vertices of one half of the model's outline for iBUG jaw points 1-8 (or 17-10): the
-    outline from eye height down to the chin, in equal steps of its frontal (x, y) arc length,
-    each the nearest contour vertex."""
+    """Eight vertices for iBUG jaw points 1-8 (or 17-10): one half of the outline from eye height to
+    the chin, the nearest contour vertex at equal steps of its frontal arc length."""
     eye_y = v[contour, 1].max() - 0.25 * np.ptp(v[contour, 1])
     path = [c for c in contour if v[c, 1] <= eye_y] + [chin]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(v[path, :2], axis=0), axis=1))])
@@ -123,12 +124,8 @@ def _jaw_vertices(v: np.ndarray, contour: Sequence[int], chin: int) -> list[int]
 
 
 def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
-    """The 68 iBUG points (68, 3) of the Surrey Face Model's mean shape (model units: mm): the
-    vertices of ``ibug_to_sfm.txt``, the jaw (1-8, 10-17) on ``sfm_model_contours.json``'s outline
-    (:func:`_jaw_vertices`); NaN for the two inner mouth corners (61, 65), which have no vertex.
-    Read without eos: solvePnP needs only OpenCV. InputError naming a missing or malformed file."""
-    import tomllib
-
+    """The 68 iBUG points (68, 3, mm) of the Surrey Face Model's mean shape, read without eos (NaN: the
+    inner mouth corners 61, 65, which have no vertex); InputError naming a missing or malformed file."""
     eos_dir = Path(eos_dir)
     try:
         mean = _sfm_mean(eos_dir / "sfm_shape_3448.bin")
@@ -148,9 +145,8 @@ def sfm_ibug_points(eos_dir: Path) -> np.ndarray:
 
 
 def _sfm_mean(path: Path) -> np.ndarray:
-    """The mean shape (N, 3) of a Surrey Face Model file: eos's binary (cereal) form starts with
-    a version (uint32) and the shape model's mean, its rows and columns (int32) and float32
-    values; ValueError when it does not (tests/test_aflw.py checks it against eos's reader)."""
+    """The mean shape (N, 3) of eos's binary Surrey Face Model file (a uint32 version, the mean's rows
+    and columns as int32, float32 values); ValueError when it is not one."""
     data = path.read_bytes()
     if len(data) < 12:
         raise ValueError(f"{path}: too short for a Surrey Face Model file")
@@ -178,13 +174,10 @@ def _pnp_solution(cv2, X, x, K, guess=None):
 
 
 def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -> np.ndarray | None:
-    """The camera rotation (model to OpenCV camera) of OpenCV's ``solvePnP`` (iterative) of the
-    finite ``points3d`` (mm) to ``landmarks``, focal length = image width; where the plain call puts
-    the face behind the camera, the in-front solution of least reprojection error of the restarts
-    from :data:`PNP_RESTART_YAWS`, None when there is none."""
+    """The camera rotation of OpenCV's iterative ``solvePnP`` of the finite ``points3d`` to ``landmarks``
+    (focal length = image width); a face behind the camera: the best restart of
+    :data:`PNP_RESTART_YAWS` in front, None when there is none."""
     import cv2
-
-    from candidefit.geometry.rotations import axis_angle_from_euler
 
     use = np.all(np.isfinite(points3d), axis=1) & np.all(np.isfinite(landmarks), axis=1)
     X = np.ascontiguousarray(points3d[use], dtype=np.float64)
@@ -202,27 +195,17 @@ def solvepnp_rotation(points3d: np.ndarray, landmarks: np.ndarray, image_size) -
     return min(found, key=lambda s: s[1])[0] if found else None
 
 
-# ------------------------------------------------------------------------------------------
-# Running
-# ------------------------------------------------------------------------------------------
+# --- Running ---------------------------------------------------------------------------------------
 
 class _AflwWorker:
-    """What one worker holds: the model, its Fitters, the eos objects and the SFM iBUG points
-    (made at the first face: eos's objects do not pickle), the variants and which baselines run."""
+    """A worker's model, Fitters, eos objects and SFM points (made at the first face: eos's do not pickle)."""
 
     def __init__(self, model: CandideModel, variants, baselines, eos_dir: Path):
         self.model, self.variants, self.baselines, self.eos_dir = model, tuple(variants), tuple(baselines), eos_dir
-
-    @cached_property
-    def fitters(self):
-        from candidefit.fit.fitter import Fitters
-
-        return Fitters(self.model)
+        self.fitters = Fitters(model)
 
     @cached_property
     def eos(self):
-        from candidefit.evaluation.bench import eos_setup
-
         return eos_setup(self.eos_dir)
 
     @cached_property
@@ -241,8 +224,6 @@ def _timed(fn) -> tuple[Any, float, str | None]:
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
-    from candidefit.evaluation.bench import eos_landmarks
-
     eos, morph, mapper, edges, contour, model_contour = worker.eos
     _, rp, _, _ = eos.fitting.fit_shape_and_pose(morph, eos_landmarks(eos, landmarks), mapper, int(size[0]),
                                                  int(size[1]), edges, contour, model_contour)
@@ -255,8 +236,7 @@ def _pnp_pose(worker: _AflwWorker, landmarks, size):
 
 
 def _record(face: AflwFace, set_name: str, method: str, R, ms: float, err, res=None) -> PoseRecord:
-    """The record of AFLW rotation ``R`` (None: ``err``, or no head pose); of a candidefit fit
-    ``res`` also the pose's standard errors and whether it carries ``pose_unreliable``."""
+    """The record of AFLW rotation ``R`` (None: ``err``); of a fit ``res`` with its standard errors."""
     p = face.pose
     rec = PoseRecord(p.id, p.yaw, p.pitch, p.roll, set_name, method, ms)
     if R is None or not np.all(np.isfinite(R)):
@@ -277,16 +257,14 @@ def _face_records(worker: _AflwWorker, face: AflwFace) -> list[PoseRecord]:
             res, ms, err = _timed(lambda v=v, lm=lm: worker.fitters.fit_landmarks(lm, "ibug68", image_size=size,
                                                                                 method=v))
             out.append(_record(face, s, v, None if res is None else aflw_pose_of_result(res), ms, err, res))
-        if "eos" in worker.baselines:
-            out.append(_record(face, s, "eos", *_timed(lambda lm=lm: _eos_pose(worker, lm, size))))
-        if "solvepnp" in worker.baselines:
-            out.append(_record(face, s, "solvepnp", *_timed(lambda lm=lm: _pnp_pose(worker, lm, size))))
+        for name, pose in (("eos", _eos_pose), ("solvepnp", _pnp_pose)):
+            if name in worker.baselines:
+                out.append(_record(face, s, name, *_timed(lambda lm=lm, pose=pose: pose(worker, lm, size))))
     return out
 
 
 def available_baselines(eos_dir: Path, warn: Callable[[str], None]) -> tuple[str, ...]:
-    """The baselines that can run, one warning line per one left out naming what it needs: eos needs
-    eos-py, solvePnP OpenCV, both the Surrey Face Model files in ``eos_dir``, readable."""
+    """The baselines that can run; one warning line per one left out naming what it needs."""
     from importlib.util import find_spec
 
     sfm = _sfm_problem(eos_dir)
@@ -313,31 +291,22 @@ def _sfm_problem(eos_dir: Path) -> str | None:
     return None
 
 
-# ------------------------------------------------------------------------------------------
-# Metrics
-# ------------------------------------------------------------------------------------------
+# --- Metrics ---------------------------------------------------------------------------------------
 
 def _errors(recs: Sequence[PoseRecord]) -> dict[str, np.ndarray]:
     ok = [r for r in recs if r.ok]
-    return {"yaw": angle_error_deg([r.yaw for r in ok], [r.yaw_gt for r in ok]),
-            "pitch": angle_error_deg([r.pitch for r in ok], [r.pitch_gt for r in ok]),
-            "roll": angle_error_deg([r.roll for r in ok], [r.roll_gt for r in ok]),
-            "geodesic": np.array([r.geodesic_deg for r in ok], float),
+    return {**{a: angle_error_deg([getattr(r, a) for r in ok], [getattr(r, f"{a}_gt") for r in ok])
+               for a in ("yaw", "pitch", "roll")}, "geodesic": np.array([r.geodesic_deg for r in ok], float),
             "abs_yaw_gt": np.abs(np.array([r.yaw_gt for r in ok], float))}
 
 
 def _error_stats(e: dict[str, np.ndarray]) -> dict:
-    n = e["geodesic"].size
-    if n == 0:
-        return {"faces": 0} | dict.fromkeys(("yaw_mae_deg", "pitch_mae_deg", "roll_mae_deg", "mae_deg",
-                                             "geodesic_median_deg", "geodesic_p95_deg", "over_10deg_fraction",
-                                             "pitch_bias_deg"))
-    mae = {a: float(np.mean(np.abs(e[a]))) for a in ("yaw", "pitch", "roll")}
+    mae = {a: stat(np.mean, np.abs(e[a])) for a in ("yaw", "pitch", "roll")}
     worst = np.max(np.abs(np.stack([e["yaw"], e["pitch"], e["roll"]])), axis=0)
-    return {"faces": int(n), "yaw_mae_deg": mae["yaw"], "pitch_mae_deg": mae["pitch"], "roll_mae_deg": mae["roll"],
-            "mae_deg": float(np.mean(list(mae.values()))), "geodesic_median_deg": float(np.median(e["geodesic"])),
-            "geodesic_p95_deg": float(np.percentile(e["geodesic"], 95)),
-            "over_10deg_fraction": float(np.mean(worst > OVER_DEG)), "pitch_bias_deg": float(np.mean(e["pitch"]))}
+    return {"faces": int(e["geodesic"].size), **{f"{a}_mae_deg": m for a, m in mae.items()},
+            "mae_deg": stat(np.mean, list(mae.values())), "geodesic_median_deg": stat(np.median, e["geodesic"]),
+            "geodesic_p95_deg": stat(partial(np.percentile, q=95), e["geodesic"]),
+            "over_10deg_fraction": stat(np.mean, worst > OVER_DEG), "pitch_bias_deg": stat(np.mean, e["pitch"])}
 
 
 def _bin_key(lo: float, hi: float) -> str:
@@ -345,14 +314,11 @@ def _bin_key(lo: float, hi: float) -> str:
 
 
 def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
-    """The measures of one method in one landmark set (docs/research/evaluation.md): the angle
-    MAEs, geodesic median and p95, ``over_10deg_fraction``, ``pitch_bias_frontal_deg``, the same
-    per |yaw| bin in ``bins``, ``ms_per_face``, ``no_pose``, and :func:`_uncertainty_stats`."""
+    """The measures of one method in one landmark set, also per |yaw| bin (docs/research/evaluation.md)."""
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
-    frontal = {k: v[e["abs_yaw_gt"] < YAW_BINS[0][1]] for k, v in e.items()}
-    out["pitch_bias_frontal_deg"] = stat(np.mean, frontal["pitch"])
+    out["pitch_bias_frontal_deg"] = stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]])
     out["faces"] = len(recs)
     out["no_pose"] = int(sum(not r.ok for r in recs))
     out["errors"] = sorted({r.error for r in recs if r.error})[:5]
@@ -372,9 +338,8 @@ def _head_angles_of(yaw, pitch, roll) -> np.ndarray:
 
 
 def _uncertainty_stats(ok: Sequence[PoseRecord]) -> dict:
-    """``se_coverage`` (per angle, the fraction of faces whose true head angle lies within ±1.96 of
-    the standard errors, in candidefit's head frame) and ``warned`` (``pose_unreliable`` among the
-    faces with an angle off by > 10° and among the others); empty for a method without them."""
+    """``se_coverage`` (per angle: truth within ±1.96 SE, in candidefit's head frame) and ``warned``
+    (``pose_unreliable`` among the faces off by > 10° and the others); empty for a baseline."""
     out: dict = {}
     with_se = [r for r in ok if r.se is not None]
     if with_se:
@@ -407,8 +372,7 @@ def summarise_aflw(records: Sequence[PoseRecord], config: AflwConfig, baselines,
 
 def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
              warn: Callable[[str], None] | None = None) -> tuple[dict, list[PoseRecord]]:
-    """Run the evaluation: ``(summary, records)``; InputError for a bad option, or a missing or
-    malformed AFLW folder or file (naming it and the line)."""
+    """``(summary, records)``; InputError for a bad option or a missing or malformed AFLW file."""
     config = config.validated()
     warnings_, _warn = collecting(warn)
     t0 = time.perf_counter()
@@ -429,9 +393,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     return {**provenance(model), **summary}, records
 
 
-# ------------------------------------------------------------------------------------------
-# The photo path: the nine images with their .mat pose
-# ------------------------------------------------------------------------------------------
+# --- The photo path: the nine images with their .mat pose ------------------------------------------
 
 def _mat_pose(path: Path) -> tuple[float, float, float]:
     """``(yaw, pitch, roll)`` in degrees of a ``.mat`` file's ``Pose_Para`` (pitch, yaw, roll in radians)."""
@@ -469,8 +431,7 @@ def _photo_row(image: Path, truth: tuple[float, float, float], detector_name: st
 
 
 def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple[float, float, float]]:
-    """The ``.jpg`` of ``folder`` with a ``.mat`` beside them and its pose; a bad ``.mat`` is left out
-    with one line."""
+    """Each ``.jpg`` of ``folder`` with a readable ``.mat`` beside it, and its pose."""
     truths = {}
     for image in sorted(p for p in Path(folder).glob("*.jpg") if p.with_suffix(".mat").is_file()):
         try:
@@ -481,26 +442,16 @@ def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple
 
 
 def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
-    """The images of ``folder`` with a ``.mat`` beside them through ``fit_image`` with dlib and
-    MediaPipe (DLT-S-λ, the photo path's defaults): per image and detector the AFLW angles, the
-    ``.mat`` pose and the geodesic error (an image that cannot be read: its row's ``error``); per
-    detector the MAE and median geodesic error. A detector that is not installed, or a ``.mat``
-    that cannot be read, is left out with one warning line; no image: None, one line."""
-    from candidefit.photo.detectors import make_detector
-
+    """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
+    image and detector the angles and geodesic error, per detector the MAE and median; a detector not
+    installed or a bad ``.mat``: left out with one warning line; no image: None."""
     truths = _photo_truths(folder, warn)
     if not truths:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
         return None
-    rows, detectors = [], []
-    for name in ("dlib", "mediapipe"):
-        try:
-            det = make_detector(name)
-        except InputError as exc:
-            warn(f"photo path: {name} left out: {exc.message}")
-            continue
-        detectors.append(name)
-        rows += [_photo_row(p, truth, name, det, model, warn) for p, truth in truths.items()]
+    detectors = installed_detectors(("dlib", "mediapipe"), warn, "photo path: {} left out")
+    rows = [_photo_row(p, truth, name, det, model, warn)
+            for name, det in detectors.items() for p, truth in truths.items()]
     per = {}
     for name in detectors:
         ok = [r for r in rows if r["detector"] == name and "error" not in r]

@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.evaluation.datafile import SkippedRow, good_rows, number, point_outside, skip_row
+from candidefit.model.frame import R_HEAD
 
 __all__ = [
     "AFLW_SETS",
@@ -56,9 +57,7 @@ def default_aflw_dir() -> Path:
     return shared_dir() / "aflw2000"
 
 
-# ------------------------------------------------------------------------------------------
-# The convention
-# ------------------------------------------------------------------------------------------
+# --- The convention --------------------------------------------------------------------------------
 
 def aflw_rotation(yaw, pitch, roll) -> np.ndarray:
     """AFLW's ``R = Rx(pitch)·Ry(yaw)·Rz(roll)`` (Zhu's matrices) of angles in degrees."""
@@ -75,10 +74,8 @@ def aflw_angles(R) -> tuple[float, float, float]:
 
 
 def aflw_rotation_from_camera(R_cam) -> np.ndarray:
-    """AFLW's rotation of a camera rotation ``R_cam`` (model to OpenCV camera coordinates: x right,
-    y down, z away from the camera), the model frame x to the viewer's right on a frontal face, y up,
-    z toward the viewer (CANDIDE-3, the Surrey Face Model): ``diag(1, −1, −1) · R_cam``; every estimate
-    (candidefit's, solvePnP's, eos's through :func:`camera_rotation_from_opengl`) passes through it."""
+    """AFLW's rotation ``diag(1, −1, −1) · R_cam`` of a rotation from the model (x to the viewer's right,
+    y up, z toward the viewer) to OpenCV camera coordinates; every estimate passes through it."""
     return _FLIP_YZ @ np.asarray(R_cam, float)
 
 
@@ -92,8 +89,6 @@ def aflw_pose_of_result(result) -> np.ndarray | None:
     """AFLW's rotation of a candidefit fit's head pose (``result.pose``), None without one:
     the head frame's rotation (the camera's ``rotation`` @ :data:`~candidefit.model.frame.R_HEAD`,
     what the reported yaw/pitch/roll describe) through :func:`aflw_rotation_from_camera`."""
-    from candidefit.model.frame import R_HEAD
-
     if result.pose is None:
         return None
     return aflw_rotation_from_camera(np.asarray(result.pose.camera.R, float) @ R_HEAD)
@@ -110,9 +105,7 @@ def angle_error_deg(estimate, truth):
     return (np.asarray(estimate, float) - np.asarray(truth, float) + 180.0) % 360.0 - 180.0
 
 
-# ------------------------------------------------------------------------------------------
-# Reading
-# ------------------------------------------------------------------------------------------
+# --- Reading ---------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class AflwPose:
@@ -177,11 +170,8 @@ def _landmark_row(cells, col, line) -> tuple[np.ndarray, tuple[int, int], int]:
 
 
 def read_aflw(folder=None, sets: Sequence[str] = AFLW_SETS, warn: Callable[[str], None] | None = None) -> AflwData:
-    """The faces of ``folder`` (default :func:`default_aflw_dir`) in the pose file and in the landmark
-    file of every set of ``sets``, ordered by ``index``; ``warn`` (default :func:`warnings.warn`) gets
-    one line per skipped row, ``FILE:LINE: skipping row (ID): reason`` (a bad cell, a point farther
-    outside the image than its own width or height, a repeated id). InputError naming the folder
-    or the file (and line): not a folder, a missing or unreadable file, a missing column, no face."""
+    """The faces of ``folder`` in the pose file and every set's landmark file, by ``index``; ``warn`` gets
+    one line per skipped row; InputError naming the folder or file (and line) when there is no face."""
     folder = Path(folder) if folder is not None else default_aflw_dir()
     warn = warn if warn is not None else (lambda msg: warnings.warn(msg, stacklevel=3))
     if not folder.is_dir():

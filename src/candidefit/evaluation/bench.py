@@ -9,16 +9,19 @@ import os
 import statistics
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.synthetic import generate_faces
+from candidefit.fit.camera_step import head_pose
 from candidefit.fit.fitter import Fitter
 from candidefit.fit.options import METHODS
 from candidefit.fit.schemes import get_scheme
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.util.workers import worker_cpu_seconds
 
@@ -67,10 +70,8 @@ def benchmark_faces(model: CandideModel, n: int = 50, seed: int = 0, noise_px: f
 
 
 def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces: int = FIT_MANY_FACES) -> dict:
-    """Steady-state throughput of ``fit_many`` (DLT-S-lambda) with ``j`` held workers for each
-    ``j`` in ``jobs``: the timed start-up, an untimed warm-up call, then a timed call over
-    ``faces`` repeated to at least ``n_faces``. Returns ``faces_per_s``, ``startup_s`` and
-    ``cpu_ms_per_face`` (each ``str(j)`` → value) and ``faces``."""
+    """Steady-state ``fit_many`` throughput with ``j`` held workers for each ``j`` in ``jobs`` (after a
+    warm-up call; ``faces`` repeated to ``n_faces``): ``faces_per_s``, ``startup_s``, ``cpu_ms_per_face``."""
     repeats = max(1, math.ceil(int(n_faces) / max(1, len(faces))))
     batch = [(f, IMAGE_SIZE) for f in faces] * repeats
     rates, startup, cpu = {}, {}, {}
@@ -94,24 +95,17 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU and wall time per fit of ``fitter`` on ``faces`` (after one warm-up fit): median and p90
     over faces of each face's median of ``repeat`` fits, and the mean MSE and e_flip."""
     fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
-    cpu, wall, mses, flips = [], [], [], []
-    for f in faces:
-        c, w, r = _timed_ms(lambda fitter=fitter, f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)
-        cpu.append(c)
-        wall.append(w)
-        mses.append(r.diagnostics.mse_px2)
-        flips.append(r.diagnostics.e_flip)
-    cpu_med, cpu_p90 = median_p90(cpu)
-    wall_med, wall_p90 = median_p90(wall)
+    timed = [_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat) for f in faces]  # (cpu, wall, fit)
+    cpu_med, cpu_p90 = median_p90(t[0] for t in timed)
+    wall_med, wall_p90 = median_p90(t[1] for t in timed)
     return {"cpu_ms_median": cpu_med, "cpu_ms_p90": cpu_p90, "wall_ms_median": wall_med, "wall_ms_p90": wall_p90,
-            "mse_px2_mean": float(np.mean(mses)), "e_flip_mean": float(np.mean(flips))}
+            "mse_px2_mean": float(np.mean([t[2].diagnostics.mse_px2 for t in timed])),
+            "e_flip_mean": float(np.mean([t[2].diagnostics.e_flip for t in timed]))}
 
 
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
     """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
     (:func:`candidefit.fit.camera_step.head_pose` of the face's fit) and of the fit with its pose."""
-    from candidefit.fit.camera_step import head_pose
-
     fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
     pose, both = [], []
     for f in faces:
@@ -130,11 +124,8 @@ def one_cpu() -> Iterator[int | None]:
         return
     before = os.sched_getaffinity(0)
     cpu = None
-    try:
-        with open("/proc/self/stat", encoding="ascii") as fh:  # field 39: the CPU it last ran on
-            cpu = int(fh.read().rsplit(")", 1)[1].split()[36])
-    except (OSError, ValueError, IndexError):
-        cpu = min(before)
+    with suppress(OSError, ValueError, IndexError), open("/proc/self/stat", encoding="ascii") as fh:
+        cpu = int(fh.read().rsplit(")", 1)[1].split()[36])  # field 39: the CPU it last ran on
     if cpu not in before:
         cpu = min(before)
     try:
@@ -151,12 +142,8 @@ def one_cpu() -> Iterator[int | None]:
 def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None, repeat: int = 1,
                   progress=None, eos_dir: Path | None = None, jobs=(1, 2),
                   fit_many_faces: int = FIT_MANY_FACES) -> dict:
-    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (:func:`_timed_fits`;
-    ``progress(name)`` after each method), with DLT-S-lambda's (``proposed_*``, also with the fixed
-    contour), A6-WP's (``reference_ms_median``), the head pose's (:func:`_timed_pose`), the ``fit_many``
-    throughput with ``jobs`` workers (empty: skipped) and, with ``eos_dir``, eos's and their ratios."""
-    from threadpoolctl import threadpool_limits
-
+    """CPU and wall time per fit (ms) of each method on :func:`benchmark_faces` (``progress(name)`` after
+    each), the head pose's, the ``fit_many`` throughput (``jobs`` empty: none) and with ``eos_dir`` eos's."""
     scheme, faces = benchmark_faces(model, n, seed)
     methods = list(methods or METHODS)
     out: dict = {**provenance(model), "faces": n, "seed": seed, "landmarks": scheme.n_points, "threads": 1,
@@ -228,31 +215,23 @@ def eos_landmarks(eos, f: np.ndarray) -> list:
 
 
 def run_eos_on_faces(eos_dir: Path, faces, repeat: int = 1, image_size=IMAGE_SIZE) -> dict | None:
-    """CPU time of eos's ``fit_shape_and_pose`` (Surrey Face Model, 6 expressions, 5 iterations) on
-    the finite landmarks of each face, with and without eos's contour fitting (median of
-    ``repeat`` per face): ``faces`` and ``{name}_ms_median``/``_ms_p90`` of ``eos``, ``eos_wall``,
-    ``eos_no_contour``, ``eos_no_contour_wall``; None without eos-py or a model file.
-    ``image_size`` None: each face's is the extent of its points."""
+    """CPU and wall ms of eos's ``fit_shape_and_pose`` on each face, with and without its contour
+    fitting (:data:`_EOS_KEYS`); None without eos-py or a model file. ``image_size`` None: the points' extent."""
     setup = eos_setup(eos_dir)
     if setup is None or not faces:
         return None
     eos, morph, mapper, edges, contour, model_contour = setup
-    from threadpoolctl import threadpool_limits
-
     times: dict[str, list] = {"eos": [], "eos_wall": [], "eos_no_contour": [], "eos_no_contour_wall": []}
     with threadpool_limits(limits=1):
         for f in faces:
             f = np.asarray(f, dtype=float)
             lms = eos_landmarks(eos, f)
             w, h = (int(v) for v in (image_size or np.ceil(np.nanmax(f, axis=0)) + 1))
-            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(
-                morph, lms, mapper, w, h, edges, contour, model_contour), repeat)
-            times["eos"].append(c)
-            times["eos_wall"].append(wt)
-            c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h: eos.fitting.fit_shape_and_pose(morph, lms, mapper, w, h),
-                                 repeat)
-            times["eos_no_contour"].append(c)
-            times["eos_no_contour_wall"].append(wt)
+            for name, contours in (("eos", (edges, contour, model_contour)), ("eos_no_contour", ())):
+                c, wt, _ = _timed_ms(lambda lms=lms, w=w, h=h, contours=contours: eos.fitting.fit_shape_and_pose(
+                    morph, lms, mapper, w, h, *contours), repeat)
+                times[name].append(c)
+                times[f"{name}_wall"].append(wt)
     out: dict = {"faces": len(faces)}
     for name, values in times.items():
         out[f"{name}_ms_median"], out[f"{name}_ms_p90"] = median_p90(values)
@@ -268,10 +247,6 @@ def run_eos_benchmark(model: CandideModel, eos_dir: Path, images_dir: Path, repe
     """eos's ``fit_shape_and_pose`` and DLT-S-lambda side by side on the annotated points of every
     ``.pts`` file in ``images_dir``: ``{"eos_ms_median", "candidefit_ms_median", "faces",
     "repeat"}`` (CPU, median over photos), or None without eos-py or a ``.pts`` file."""
-    from threadpoolctl import threadpool_limits
-
-    from candidefit.io.landmarks import read_landmarks
-
     faces = [read_landmarks(p) for p in sorted(Path(images_dir).glob("*.pts"))]
     with one_cpu():
         eos = run_eos_on_faces(eos_dir, faces, repeat, image_size=None)

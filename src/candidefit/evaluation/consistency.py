@@ -24,36 +24,25 @@ def vertex_mirror_map(model, tol: float = 1e-6) -> np.ndarray:
     coincident ones, the one whose neighbours mirror the vertex's): ``m[i]``, ``i`` on the midline,
     −1 where none."""
     v = np.asarray(model.vertices, dtype=float)
-    T = np.asarray(model.triangles)
     neighbours: list[set[int]] = [set() for _ in range(len(v))]
-    for a, b, c in T:
-        neighbours[a] |= {b, c}
-        neighbours[b] |= {a, c}
-        neighbours[c] |= {a, b}
+    for tri in np.asarray(model.triangles).tolist():
+        for a in tri:
+            neighbours[a].update(b for b in tri if b != a)
+
+    def near(p: np.ndarray, q: np.ndarray) -> np.ndarray:  # (len(p), len(q)): within tol on every axis
+        return np.all(np.abs(p[:, None, :] - q[None, :, :]) <= tol, axis=2)
+
+    at_mirror = near(v * _FLIP_X, v)
     out = np.full(len(v), -1, dtype=np.int64)
-    for i in range(len(v)):
-        cand = np.flatnonzero(np.all(np.abs(v - v[i] * _FLIP_X) <= tol, axis=1))
-        if cand.size == 0:
-            continue
+    for i, row in enumerate(at_mirror):
+        cand = np.flatnonzero(row)
         if cand.size == 1:
             out[i] = cand[0]
-            continue
-        mirrored = v[sorted(neighbours[i])] * _FLIP_X if neighbours[i] else np.zeros((0, 3))
-
-        def overlap(j, mirrored=mirrored):
-            own = v[sorted(neighbours[j])] if neighbours[j] else np.zeros((0, 3))
-            if not len(own) or not len(mirrored):
-                return 0
-            d = np.abs(mirrored[:, None, :] - own[None, :, :]).max(axis=2)
-            return int(np.sum(d.min(axis=1) <= tol))
-
-        scores = [overlap(j) for j in cand]
-        best = int(np.argmax(scores))
-        # prefer the vertex itself when it ties (a midline duplicate maps to itself)
-        if i in cand and scores[cand.tolist().index(i)] == scores[best]:
-            out[i] = i
-        else:
-            out[i] = cand[best]
+        elif cand.size > 1:  # coincident vertices: the one whose neighbours mirror i's, i itself on a tie
+            mirrored = v[sorted(neighbours[i])] * _FLIP_X
+            scores = [int(near(mirrored, v[sorted(neighbours[j])]).any(axis=1).sum()) for j in cand]
+            best = max(scores)
+            out[i] = i if i in cand and scores[cand.tolist().index(i)] == best else cand[scores.index(best)]
     return out
 
 
@@ -109,26 +98,22 @@ def _match_units(units: np.ndarray, vmap: np.ndarray, names: Sequence[str], rtol
     scale = np.abs(D).reshape(-1, K).max(axis=0)
     flat_d = D.reshape(-1, K)
     flat_m = M.reshape(-1, K)
-    partner, sign = [], []
+    found: list[tuple[int, float]] = []  # (partner, sign) of each unit
     by_name = {side_key(n): j for j, n in enumerate(names)}
     for j in range(K):
         if scale[j] == 0:  # moves no vertex: by name, else itself
-            partner.append(by_name.get(_swap_sides(side_key(names[j])), j))
-            sign.append(1.0)
+            found.append((by_name.get(_swap_sides(side_key(names[j])), j), 1.0))
             continue
         err_p = np.abs(flat_d - flat_m[:, j:j + 1]).max(axis=0) / scale[j]
         err_n = np.abs(flat_d + flat_m[:, j:j + 1]).max(axis=0) / scale[j]
         k_p, k_n = int(np.argmin(err_p)), int(np.argmin(err_n))
         if err_p[k_p] <= rtol and err_p[k_p] <= err_n[k_n]:
-            partner.append(k_p)
-            sign.append(1.0)
+            found.append((k_p, 1.0))
         elif err_n[k_n] <= rtol:
-            partner.append(k_n)
-            sign.append(-1.0)
+            found.append((k_n, -1.0))
         else:
-            partner.append(-1)
-            sign.append(0.0)
-    return partner, sign
+            found.append((-1, 0.0))
+    return [k for k, _ in found], [s for _, s in found]
 
 
 def mirror_unit_pairs(model, rtol: float = 1e-3) -> UnitMirror:
@@ -191,10 +176,8 @@ class FitParams:
 # --- Identity -------------------------------------------------------------------------------------
 
 def intraclass_correlation(values, groups) -> tuple[float | None, float | None]:
-    """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA with
-    unequal groups: ``σ_w² = MS_w``, ``σ_b² = max(0, (MS_b − MS_w)/n₀)``, ``n₀ = (N −
-    Σn_g²/N)/(G − 1)``); ``(None, None)`` with fewer than 2 groups of 2 or no variance, ``σ_w/σ_b``
-    inf when ``σ_b = 0 < σ_w``."""
+    """One-way random-effects ICC(1) and ``σ_w/σ_b`` of finite ``values`` by ``groups`` (ANOVA, unequal
+    groups); ``(None, None)`` with fewer than 2 groups of 2 or no variance."""
     x = np.asarray(values, dtype=float)
     g = np.asarray(groups)
     ok = np.isfinite(x)

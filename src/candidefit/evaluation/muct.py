@@ -3,7 +3,9 @@ protocol beside the paper, every face, every camera, distributions, consistency 
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -18,6 +20,7 @@ from candidefit.evaluation.consistency import (
 )
 from candidefit.evaluation.muct_data import MUCT_CAMERAS, PAPER_PROTOCOL_FACES, MuctName, parse_muct_name
 from candidefit.evaluation.protocol import _pct_lower, estimable_counts, stat
+from candidefit.evaluation.synthetic import max_displacement
 
 __all__ = ["PAPER_MUCT", "TARGETS", "summarise_muct", "muct_targets", "variant_stats", "fit_params"]
 
@@ -31,18 +34,13 @@ TARGETS = {"fold_free_all": 0.995, "fold_free_camera": 0.995, "fold_free_frontal
            "mse_below_a6_wp_faces": 0.95, "mirror_yaw_deg_median": 1.0, "seconds_5000_faces_9_variants_jobs2": 300.0}
 DEFAULT_VARIANT = "DLT-S-lambda"
 WORST_FACES = 5
+_P90 = partial(np.percentile, q=90)
 
 
-def _p90(x: np.ndarray) -> float:
-    return float(np.percentile(x, 90))
-
-
-def _mode(values):
+def _mode(values) -> int | None:
+    """The most frequent of the values given (the least of those tied)."""
     vals = [v for v in values if v is not None]
-    if not vals:
-        return None
-    u, c = np.unique(vals, return_counts=True)
-    return int(u[np.argmax(c)])
+    return int(min(statistics.multimode(vals))) if vals else None
 
 
 def variant_stats(recs: Sequence) -> dict:
@@ -55,9 +53,9 @@ def variant_stats(recs: Sequence) -> dict:
     worst = sorted(ok, key=lambda r: (-r.mse_px2, r.face_name))[:WORST_FACES]
     most_folded = sorted((r for r in ok if r.e_flip > 0), key=lambda r: (-r.e_flip, -r.mse_px2, r.face_name))
     return {"faces": len(recs), "failed": len(recs) - len(ok), "errors": sorted({r.error for r in recs if not r.ok}),
-            "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "mse_px2_p90": stat(_p90, mse),
+            "mse_px2": stat(np.mean, mse), "mse_px2_median": stat(np.median, mse), "mse_px2_p90": stat(_P90, mse),
             "e_flip_mean": stat(np.mean, flips), "e_flip_median": stat(np.median, flips),
-            "e_flip_p90": stat(_p90, flips), "e_flip_max": int(flips.max()) if flips.size else None,
+            "e_flip_p90": stat(_P90, flips), "e_flip_max": int(flips.max()) if flips.size else None,
             "e_flip_trial_fraction": stat(np.mean, flips > 0), "fold_free_fraction": stat(np.mean, flips == 0),
             "worst_mse_faces": [{"name": r.face_name, "mse_px2": r.mse_px2, "e_flip": r.e_flip} for r in worst],
             "most_folded_faces": [{"name": r.face_name, "e_flip": r.e_flip, "mse_px2": r.mse_px2}
@@ -79,14 +77,9 @@ def _parts(face_name: str) -> MuctName:
 
 def fit_params(records: Sequence) -> list[FitParams]:
     """The consistency rows of the successful records (names parsed)."""
-    out = []
-    for r in records:
-        if not r.ok or r.shape is None:
-            continue
-        n = _parts(r.face_name)
-        out.append(FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored,
-                             float(r.yaw), float(r.pitch), float(r.roll), r.shape, r.animation, n.mark))
-    return out
+    return [FitParams(r.variant, n.subject, n.session, n.camera, n.mirrored, float(r.yaw), float(r.pitch),
+                      float(r.roll), r.shape, r.animation, n.mark)
+            for r in records if r.ok and r.shape is not None for n in [_parts(r.face_name)]]
 
 
 def _block(records, variants) -> dict:
@@ -117,10 +110,6 @@ def _paper_protocol(records, variants, protocol: set[str], estimable: dict) -> d
     return out
 
 
-def _per_face(records, variant):
-    return {r.face_name: r for r in records if r.variant == variant and r.ok}
-
-
 def muct_targets(summary: dict, records) -> dict:
     """Each target of the issue for DLT-S-λ once ``wall_time_s`` is in ``summary``: the figure, the
     bound, met or not (None: not measurable here)."""
@@ -143,9 +132,8 @@ def muct_targets(summary: dict, records) -> dict:
     dlt = summary["frontal"]["variants"].get("DLT", {}) if summary["frontal"]["faces"] else {}
     ratio = (fr["mse_px2"] / dlt["mse_px2"]) if fr.get("mse_px2") and dlt.get("mse_px2") else None
     target("mse_frontal_vs_dlt", ratio, "mse_frontal_vs_dlt", at_most=True)
-    a, b = _per_face(records, "A6-WP"), _per_face(records, DEFAULT_VARIANT)
-    both = [n for n in b if n in a]
-    frac = float(np.mean([b[n].mse_px2 < a[n].mse_px2 for n in both])) if both else None
+    a, b = ({r.face_name: r.mse_px2 for r in records if r.variant == v and r.ok} for v in ("A6-WP", DEFAULT_VARIANT))
+    frac = stat(np.mean, [b[n] < a[n] for n in b if n in a])
     target("mse_below_a6_wp_faces", frac, "mse_below_a6_wp_faces")
     icc = {k: summary["variants"].get(k, {}).get("identity_icc") for k in (DEFAULT_VARIANT, "A6-WP", "DLT")}
     known = all(x is not None for x in icc.values())
@@ -161,21 +149,14 @@ def muct_targets(summary: dict, records) -> dict:
 
 
 def summarise_muct(records: Sequence, config, model, info: dict) -> dict:
-    """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and
-    parameters) and ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces,
-    ``rows``): ``faces``, ``skipped``, ``variants`` (distributions and consistency per variant),
-    ``paper_protocol``, ``frontal``, ``cameras``, ``consistency``, ``targets``, ..."""
-    from candidefit.evaluation.synthetic import max_displacement
-
+    """The JSON object of ``candidefit evaluate muct`` from the ``records`` (with pose and parameters)
+    and the data's ``info`` (``path``, ``skipped``, ``protocol``: the paper-protocol faces, ``rows``)."""
     variants = list(config.variants)
     block = _block(records, variants)
     names = {r.face_name: _parts(r.face_name) for r in records}
     frontal_names = {n for n, i in names.items() if i.camera == "a" and not i.mirrored}
-    cameras = {}
-    for c in MUCT_CAMERAS:
-        recs = [r for r in records if names[r.face_name].camera == c]
-        if recs:
-            cameras[c] = _block(recs, variants)
+    cameras = {c: _block(recs, variants) for c in MUCT_CAMERAS
+               if (recs := [r for r in records if names[r.face_name].camera == c])}
     mirror = mirror_unit_pairs(model)
     d_s = max_displacement(model.S, model.n_vertices)
     d_a = max_displacement(model.A, model.n_vertices)

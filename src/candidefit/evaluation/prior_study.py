@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,9 @@ import numpy as np
 
 from candidefit.errors import whole_number
 from candidefit.evaluation.consistency import mirror_unit_pairs, unmirrored_shapes
+from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
+from candidefit.evaluation.protocol import provenance, vertex_mse
+from candidefit.evaluation.report import _plt, _save, commit_run, markdown_table
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
@@ -63,11 +66,8 @@ class StudyConfig:
     prior_hinge_weight: float | None = None
 
     def options(self) -> dict:
-        """Keyword arguments of :meth:`Fitters.fit_landmarks <candidefit.fit.fitter.Fitters.fit_landmarks>`:
-        the options (every prior option given, so that a row does not depend on FitOptions'
-        defaults) and the :class:`~candidefit.fit.options.Experiment` (``prior_hinge_weight``
-        None: the prior's own ``β``); every row, the references too, with the units untied as
-        ``evaluate muct`` fits them."""
+        """Keyword arguments of :meth:`~candidefit.fit.fitter.Fitters.fit_landmarks`: every prior option
+        given, the units untied as ``evaluate muct`` fits them."""
         kw: dict[str, Any] = {"method": self.method, "experiment": Experiment(
             self.lambda_floor, self.lambda_s, self.prior_hinge_weight, untied_units=True)}
         if self.prior is not None:
@@ -103,10 +103,8 @@ def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | 
 
 
 def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
-    """Mean over the shape units of the intraclass correlation ``σ_b²/(σ_b² + σ_w²)`` (σ_b²:
-    variance of the subjects' mean parameter, σ_w²: mean variance within a subject); 1 when
-    every subject's images agree, 0 when the images say nothing about the subject. Units that
-    never vary are left out; NaN with fewer than two subjects."""
+    """Mean over the varying shape units of ``σ_b²/(σ_b² + σ_w²)`` (the variance of the subjects' means,
+    the mean variance within a subject); NaN with fewer than two subjects."""
     S = np.asarray(shapes, dtype=float)
     subj = np.asarray(subjects)
     names = sorted(set(subj.tolist()))
@@ -126,13 +124,9 @@ class _StudyWorker:
     Fitters, the two schemes, the three sets of faces and the model's mirror of the units."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
-        from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
-
         self.model = model
         self.muct = muct68()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # skipped rows are the loader's business, counted there
-            faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces
+        faces = read_muct(muct_path, scheme=self.muct, warn=lambda msg: None).faces  # skipped rows: not ours
         self.frontal = paper_protocol_faces(faces, n_frontal)
         keep = set(sorted({f.info.subject for f in faces})[::subject_step])
         self.cameras = [f for f in faces if f.info.subject in keep]
@@ -148,34 +142,30 @@ class _StudyWorker:
                                           image_size=face.image_size, **kw)
 
 
+def _mse_fold_free(name: str, results) -> dict:
+    return {f"{name}_mse": float(np.mean([r.diagnostics.mse_px2 for r in results])),
+            f"{name}_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in results]))}
+
+
 def _run_config(d: _StudyWorker, config: StudyConfig) -> dict:
     """The measures (module docstring) of one configuration, on the worker's faces."""
-    from candidefit.evaluation.protocol import vertex_mse
-
     model, kw = d.model, config.options()
     t0 = time.perf_counter()
     frontal = [d.fit_muct(f, kw) for f in d.frontal]
     cams = [d.fit_muct(f, kw) for f in d.cameras]
+    syn = [d.fitters.fit_landmarks(f.landmarks, d.ibug, model, image_size=f.image_size, contour=f.contour, **kw)
+           for f in d.synthetic]
     used = model.used_vertices
-    vmse, smse, sflip = [], [], []
-    for face in d.synthetic:
-        r = d.fitters.fit_landmarks(face.landmarks, d.ibug, model, image_size=face.image_size,
-                                    contour=face.contour, **kw)
-        vmse.append(vertex_mse(r.mesh.v_hat[used], face.v_true[used]))
-        smse.append(r.diagnostics.mse_px2)
-        sflip.append(r.diagnostics.e_flip)
     ds = max_displacement(model.S, model.n_vertices)
     shapes = unmirrored_shapes([r.parameters.s for r in cams], [f.info.mirrored for f in d.cameras], d.mirror)
     subjects = [f.info.subject for f in d.cameras]
     return {**asdict(config), "frontal_mse_per_face": [r.diagnostics.mse_px2 for r in frontal],
-            "frontal_mse": float(np.mean([r.diagnostics.mse_px2 for r in frontal])),
-            "frontal_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in frontal])),
+            **_mse_fold_free("frontal", frontal),
             "frontal_e_flip_mean": float(np.mean([r.diagnostics.e_flip for r in frontal])),
-            "cameras_mse": float(np.mean([r.diagnostics.mse_px2 for r in cams])),
-            "cameras_fold_free": float(np.mean([r.diagnostics.e_flip == 0 for r in cams])),
+            **_mse_fold_free("cameras", cams),
             "identity_spread": identity_spread(shapes, subjects, ds), "identity_icc": identity_icc(shapes, subjects),
-            "synthetic_mse": float(np.mean(smse)), "synthetic_fold_free": float(np.mean(np.array(sflip) == 0)),
-            "vertex_mse": float(np.mean(vmse)),
+            **_mse_fold_free("synthetic", syn), "vertex_mse": float(np.mean(
+                [vertex_mse(r.mesh.v_hat[used], f.v_true[used]) for f, r in zip(d.synthetic, syn, strict=True)])),
             "time_ms_median": 1000.0 * float(np.median([r.diagnostics.time_s for r in frontal + cams])),
             "wall_s": time.perf_counter() - t0}
 
@@ -199,8 +189,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
     for r in rows:
         r["frontal_below_a6_wp"] = None if ref is None else float(np.mean(
             np.array(r["frontal_mse_per_face"]) < np.array(ref["frontal_mse_per_face"])))
-    from candidefit.evaluation.protocol import provenance
-
     return {**provenance(model), "rows": rows, "frontal_faces": len(data.frontal), "camera_faces": len(data.cameras),
             "camera_subjects": len({f.info.subject for f in data.cameras}),
             "synthetic_faces": trials, "seed": seed, "subject_step": subject_step,
@@ -211,8 +199,6 @@ def run_prior_study(model: CandideModel | None = None, configs: Sequence[StudyCo
 
 def study_table(study: dict) -> str:
     """The study as a Markdown table, one row per configuration."""
-    from candidefit.evaluation.report import markdown_table
-
     headers = ["configuration", "frontal MSE px²", "below A6-WP", "fold-free frontal", "fold-free all cameras",
                "identity spread", "identity ICC", "synthetic vertex_mse", "synthetic fold-free", "ms/fit"]
     rows = [[r["label"], f"{r['frontal_mse']:.2f}",
@@ -229,8 +215,6 @@ def _special(row: dict) -> bool:
 
 
 def _plot(study: dict, path: Path) -> Path:
-    from candidefit.evaluation.report import _plt, _save
-
     plt = _plt()
     rows = study["rows"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
@@ -275,10 +259,7 @@ def _plot(study: dict, path: Path) -> Path:
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:
     """Write ``prior_study.md``, (with matplotlib) ``prior_pareto.png`` and ``prior_study.json`` into
     ``out_dir`` as one set (:func:`candidefit.evaluation.report.commit_run`); returns the paths written."""
-    from functools import partial
     from importlib.util import find_spec
-
-    from candidefit.evaluation.report import commit_run
 
     md = ["# Prior study (issue #9, item 4)", ""]
     if command:

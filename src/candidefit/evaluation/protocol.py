@@ -5,16 +5,22 @@ by :func:`summarise`; the same results for any ``jobs`` (docs/research/code_note
 from __future__ import annotations
 
 import math
+import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.identity import muct_identity
+from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
 from candidefit.evaluation.synthetic import (
     SyntheticConfig,
     SyntheticGenerator,
@@ -27,10 +33,13 @@ from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import Experiment, FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
-from candidefit.fit.subsets import LAMBDA_C_DEFAULT
+from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
 from candidefit.geometry.alignment import similarity_align
+from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
+from candidefit.util.files import LANDMARK_MAX_BYTES, check_regular_file
+from candidefit.util.jsonable import to_jsonable
 from candidefit.util.paths import shared_dir
 from candidefit.util.workers import check_jobs, map_in_workers, usable_cpus
 
@@ -72,15 +81,9 @@ class FitConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    """The experiment (defaults: the default synthetic protocol).
-
-    ``data`` is ``synthetic``, ``real`` or ``muct``; ``trials`` synthetic faces (``synthetic``:
-    their ranges, its ``noise_px`` replaced by ``noise_px``, the noise of the main table);
-    ``landmarks`` ``ibug68`` or ``all`` (synthetic only); ``lambda_t``, ``lambda_c``: the main
-    table's; ``sweeps``: run the λ_t, λ_c and noise sweeps; ``images`` (real data, default
-    ``../shared/images``) and ``detect`` (add the ``dlib`` group); ``muct`` (the CSV, default
-    :func:`~candidefit.evaluation.muct_data.default_muct_path`), ``subset`` (``all`` or
-    ``frontal``) and ``faces`` (the first N) for MUCT data."""
+    """The experiment (defaults: the synthetic protocol): ``data`` synthetic, real or muct; the main
+    table's ``noise_px``, ``lambda_t``, ``lambda_c``; ``images`` and ``detect`` (the ``dlib`` group) on
+    real data; ``muct`` (the CSV), ``subset`` and ``faces`` (the first N) on MUCT."""
 
     data: str = "synthetic"
     trials: int = 200
@@ -124,13 +127,11 @@ class EvaluationConfig:
             if not images.is_dir():
                 raise InputError("images: not a directory", images, param="images")
         syn = replace(self.synthetic, noise_px=float(self.noise_px)).validated()
-        return replace(self, variants=tuple(dict.fromkeys(names)), images=images, synthetic=syn,
+        return replace(self, variants=names, images=images, synthetic=syn,
                        lambda_t=float(self.lambda_t), lambda_c=float(self.lambda_c), noise_px=float(self.noise_px))
 
     def _check_weights(self) -> None:
         """λ_t, the noise, λ_c and the sweeps' values: one InputError naming the first bad one."""
-        from candidefit.fit.subsets import check_lambda_c
-
         for name, v in [("lambda_t", self.lambda_t), ("noise_px", self.noise_px)] + [
                 (sweep, x) for sweep in ("lambda_t_sweep", "noise_sweep") for x in getattr(self, sweep)]:
             if not (math.isfinite(v) and v >= 0):
@@ -144,9 +145,6 @@ class EvaluationConfig:
 
     def _validated_muct(self) -> EvaluationConfig:
         """The MUCT options: scheme muct68, no sweeps, an existing file, a known subset."""
-        from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
-        from candidefit.util.files import LANDMARK_MAX_BYTES, check_regular_file
-
         if self.landmarks not in ("ibug68", "muct68"):  # ibug68: the option's default
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
@@ -163,8 +161,6 @@ class EvaluationConfig:
         return replace(checked, data="muct", landmarks="muct68", muct=muct, sweeps=False, detect=False, images=None)
 
     def to_dict(self) -> dict:
-        from candidefit.util.jsonable import to_jsonable
-
         d = to_jsonable(asdict(self))  # tuples as lists, the synthetic ranges as a dict
         d.update({k: None if d[k] is None else str(d[k]) for k in ("images", "muct")})
         synthetic = d.pop("synthetic")  # last, as the reports have it
@@ -189,18 +185,26 @@ def checked_variants(variants: Sequence[str]) -> tuple[str, ...]:
 
 def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
     """Every distinct fit run per face: the main table, then the sweeps (duplicates removed)."""
-    synthetic = config.data == "synthetic"
-    noise = config.noise_px if synthetic else None
-    out = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
-    if config.sweeps and config.data != "muct":
-        out += [FitConfig.make(v, lt, config.lambda_c, noise)
-                for v in LAMBDA_T_SWEEP_VARIANTS for lt in config.lambda_t_sweep]
-        out += [FitConfig.make(v, config.lambda_t, lc, noise)
-                for v in LAMBDA_C_SWEEP_VARIANTS for lc in config.lambda_c_sweep]
-        if synthetic:
-            out += [FitConfig.make(v, config.lambda_t, config.lambda_c, s)
-                    for v in NOISE_SWEEP_VARIANTS for s in config.noise_sweep]
-    return list(dict.fromkeys(out))
+    noise = config.noise_px if config.data == "synthetic" else None
+    main = [FitConfig.make(v, config.lambda_t, config.lambda_c, noise) for v in config.variants]
+    return list(dict.fromkeys(main + [c for *_, c in _sweep_points(config)]))
+
+
+def _sweep_points(config: EvaluationConfig):
+    """``(sweep, key, variant, value, FitConfig)`` of each point of the sweeps (the noise sweep on
+    synthetic faces only; none on MUCT)."""
+    if not config.sweeps or config.data == "muct":
+        return
+    main = {"lambda_t": config.lambda_t, "lambda_c": config.lambda_c,
+            "noise_px": config.noise_px if config.data == "synthetic" else None}
+    for sweep, key, variants in (("lambda_t", "lambda_t", LAMBDA_T_SWEEP_VARIANTS),
+                                 ("lambda_c", "lambda_c", LAMBDA_C_SWEEP_VARIANTS),
+                                 ("noise", "noise_px", NOISE_SWEEP_VARIANTS)):
+        if main[key] is None:  # the noise sweep on real faces
+            continue
+        for v in variants:
+            for x in getattr(config, f"{sweep}_sweep"):
+                yield sweep, key, v, x, FitConfig.make(v, **{**main, key: x})
 
 
 # --- Faces and records ----------------------------------------------------------------------------
@@ -293,9 +297,8 @@ def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landm
 
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
                   index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
-    """Run every configuration on one face (a :class:`~candidefit.evaluation.synthetic.SyntheticFace` or a
-    :class:`RealFace`); a fit that raises becomes a failed record with its error message.
-    ``with_params``: the records also hold the head pose and the parameters (MUCT)."""
+    """Every configuration's record of one face (a fit that raises: a failed record with its message);
+    ``with_params``: with the head pose and the parameters (MUCT)."""
     synthetic = not isinstance(face, RealFace)
     name = f"synthetic-{index:04d}" if synthetic else face.name
     group = "synthetic" if synthetic else face.group
@@ -329,10 +332,8 @@ def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, schem
 
 
 def folder_photos(folder: Path, warn: Callable[[str], None]) -> list[Path]:
-    """The photos of ``folder`` (not recursive), sorted by name: the files of an image ending
-    (:data:`candidefit.photo.imaging.IMAGE_SUFFIXES`) but candidefit's own outputs (``NAME_overlay.png``,
-    :func:`candidefit.photo.outputs.is_output_image`). The other files, but each photo's
-    ``.pts``, those outputs, hidden files and a data folder's ``README*``, are named in one line to ``warn``."""
+    """The photos of ``folder`` sorted by name, not candidefit's own outputs; the other files (but each
+    photo's ``.pts``, hidden files and ``README*``) named in one line to ``warn``."""
     from candidefit.photo.imaging import is_image_name, skipped_files_line
     from candidefit.photo.outputs import is_output_image
 
@@ -371,13 +372,8 @@ def _real_detector(detector, warn):
 
 def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
                warn: Callable[[str], None] | None = None) -> list[RealFace]:
-    """The real faces of a folder's photos (:func:`folder_photos`): the ``annotated`` group (each
-    photo's ``.pts``, named ``einstein.jpg``), then the ``dlib`` group (every face ``detector``, "auto":
-    dlib's, None: no group, finds, ``einstein.jpg#0``, ...). ``warn`` (default :func:`warnings.warn`)
-    gets a line per skipped file or group. InputError for a malformed ``.pts`` or no annotated photo."""
-    import warnings
-
-    from candidefit.io.landmarks import read_landmarks
+    """The ``annotated`` faces of a folder's photos (each ``.pts``), then the ``dlib`` group (every face
+    ``detector`` finds, "auto": dlib's, None: none); InputError for a malformed ``.pts`` or no annotation."""
     from candidefit.photo.detect import MIN_SCORE_DEFAULT, select_faces
     from candidefit.photo.imaging import read_image
 
@@ -414,34 +410,27 @@ def real_faces(images: Path, scheme: LandmarkScheme, detector="auto",
 # --- Running --------------------------------------------------------------------------------------
 
 class _EvaluationWorker:
-    """What one evaluation worker holds: the model, its Fitters and the synthetic generators (made
-    at their first face)."""
+    """A worker's model, Fitters and the generator of its synthetic faces (made at the first one)."""
 
-    def __init__(self, model: CandideModel):
-        self.model = model
+    def __init__(self, model: CandideModel, scheme: LandmarkScheme, synthetic: SyntheticConfig | None = None):
+        self.model, self.scheme, self.synthetic = model, scheme, synthetic
         self.fitters = Fitters(model)
-        self.generators: dict[tuple, SyntheticGenerator] = {}
 
-    def generator(self, scheme: LandmarkScheme, config: SyntheticConfig) -> SyntheticGenerator:
-        """The :class:`SyntheticGenerator` of ``scheme`` and ``config``."""
-        gen = self.generators.get((scheme, config))
-        if gen is None:
-            gen = self.generators[(scheme, config)] = SyntheticGenerator(self.model, scheme, config)
-        return gen
+    @cached_property
+    def generator(self) -> SyntheticGenerator:
+        return SyntheticGenerator(self.model, self.scheme, self.synthetic)
 
 
 def _run_task(worker: _EvaluationWorker, task) -> tuple[int, list[FitRecord]]:
-    """``(index, records)`` of one face's task ``(kind, index, payload, scheme, synthetic config,
-    fit configurations)``."""
-    kind, index, payload, scheme, syn_config, configs = task
-    face = worker.generator(scheme, syn_config).face(payload, index) if kind == "synthetic" else payload
+    """``(index, records)`` of a task ``(kind, index, payload, scheme, configs)``."""
+    kind, index, payload, scheme, configs = task
+    face = worker.generator.face(payload, index) if kind == "synthetic" else payload
     return index, evaluate_face(face, configs, worker.model, scheme, index, fit=worker.fitters.fit_landmarks,
                                 with_params=kind == "muct")
 
 
 def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn) -> tuple[list, dict]:
-    """The MUCT faces as tasks (each with its per-face sub-scheme), and what the summary needs
-    of the data: the file, the skipped rows and the paper-protocol faces among those run."""
+    """The MUCT faces as tasks (each with its sub-scheme) and the data's ``info`` for the summary."""
     from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, paper_protocol_faces, read_muct, select_faces
 
     min_pairs = max(6 if get_method(v).camera == "projective" else 4 for v in config.variants)
@@ -450,7 +439,7 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
     chosen = {f.name for f in faces}
     protocol = [f.name for f in paper_protocol_faces(data.faces) if f.name in chosen]
     tasks = [("muct", i, RealFace(f.name, f.landmarks, MUCT_IMAGE_SIZE, f.info.camera),
-              f.scheme(scheme), None, configs) for i, f in enumerate(faces)]
+              f.scheme(scheme), configs) for i, f in enumerate(faces)]
     # faces with the same available points share one prepared setup: run them together
     tasks.sort(key=lambda t: (len(t[3]), tuple(t[3].point_indices.tolist()), t[1]))
     info = {"path": str(data.path), "skipped": [str(s) for s in data.skipped], "protocol": protocol,
@@ -460,16 +449,11 @@ def _muct_tasks(config: EvaluationConfig, scheme: LandmarkScheme, configs, warn)
 
 def _cpu_seconds() -> float:
     """User + system CPU time of this process and its finished children (the workers), s."""
-    import resource
-
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+    return sum(os.times()[:4])
 
 
 def _load_average() -> float | None:
     """The 1-minute load average (None where the system has none)."""
-    import os
-
     try:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
@@ -478,8 +462,6 @@ def _load_average() -> float | None:
 
 def provenance(model: CandideModel) -> dict:
     """What made a run, at the top of its JSON: ``candidefit_version`` and the model's ``model_fingerprint``."""
-    from candidefit._version import versioned
-
     return versioned({"model_fingerprint": model.fingerprint})
 
 
@@ -506,10 +488,8 @@ class EvaluationResult:
 def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
                    progress: Callable[..., None] | None = None, detector="auto",
                    warn: Callable[[str], None] | None = None) -> EvaluationResult:
-    """Run the experiment (``progress(done, total)`` after each face, on MUCT then
-    ``progress(done, total, "identity transfer")`` after each shot of the identity transfer;
-    ``detector``: the ``dlib`` group's, "auto": dlib's; ``warn`` also receives each warning line,
-    which are in ``summary["warnings"]`` either way)."""
+    """Run the experiment: ``progress(done, total)`` per face (MUCT: then ``progress(done, total,
+    "identity transfer")`` per shot); ``detector``: the ``dlib`` group's; ``warn``: each warning line."""
     t0 = time.perf_counter()
     cpu0, load0 = _cpu_seconds(), _load_average()
     config = config.validated()
@@ -520,7 +500,7 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     muct_info = None
     tasks: list[tuple]
     if config.data == "synthetic":
-        tasks = [("synthetic", i, ss, scheme, config.synthetic, configs)
+        tasks = [("synthetic", i, ss, scheme, configs)
                  for i, ss in enumerate(face_seeds(config.seed, config.trials))]
     elif config.data == "muct":
         tasks, muct_info = _muct_tasks(config, scheme, configs, _warn)
@@ -529,15 +509,15 @@ def run_evaluation(config: EvaluationConfig, model: CandideModel | None = None,
     else:
         assert config.images is not None  # validated() sets it for real data
         faces = real_faces(config.images, scheme, detector if config.detect else None, _warn)
-        tasks = [("real", i, f, scheme, None, configs) for i, f in enumerate(faces)]
+        tasks = [("real", i, f, scheme, configs) for i, f in enumerate(faces)]
     total = len(tasks)
+    worker = _EvaluationWorker(model, scheme, config.synthetic)
     # one face per chunk: a face's task is tens of fits, and the progress goes face by face
-    done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=_EvaluationWorker(model),
+    done = map_in_workers(_run_task, tasks, min(config.jobs, total, usable_cpus()), state=worker,
                           chunk_size=1, progress=progress, warm_up=True)
     results: dict[int, list[FitRecord]] = dict(done)
     records = tuple(r for i in sorted(results) for r in results[i])
     if muct_info is not None:
-        from candidefit.evaluation.identity import muct_identity
         from candidefit.evaluation.muct import muct_targets, summarise_muct
 
         summary = summarise_muct(records, config, model, muct_info)
@@ -614,20 +594,16 @@ def _block(records: Sequence[FitRecord], config: EvaluationConfig) -> dict:
     synthetic = config.data == "synthetic"
     noise = config.noise_px if synthetic else None
 
-    def at(v, lt=config.lambda_t, lc=config.lambda_c, s=noise) -> list:
-        c = FitConfig.make(v, lt, lc, s)
+    def at_config(c: FitConfig) -> list:
         return [r for r in records if r.config == c]
+
+    def at(v: str) -> list:
+        return at_config(FitConfig.make(v, config.lambda_t, config.lambda_c, noise))
 
     main = {v: _stats(at(v), synthetic) for v in config.variants}
     sweeps: dict = {}
-    if config.sweeps:
-        sweeps["lambda_t"] = {v: [dict(lambda_t=x, **_stats(at(v, lt=x), synthetic)) for x in config.lambda_t_sweep]
-                              for v in LAMBDA_T_SWEEP_VARIANTS}
-        sweeps["lambda_c"] = {v: [dict(lambda_c=x, **_stats(at(v, lc=x), synthetic)) for x in config.lambda_c_sweep]
-                              for v in LAMBDA_C_SWEEP_VARIANTS}
-        if synthetic:
-            sweeps["noise"] = {v: [dict(noise_px=x, **_stats(at(v, s=x), synthetic)) for x in config.noise_sweep]
-                               for v in NOISE_SWEEP_VARIANTS}
+    for sweep, key, v, x, c in _sweep_points(config):
+        sweeps.setdefault(sweep, {}).setdefault(v, []).append({key: x, **_stats(at_config(c), synthetic)})
     return {"faces": [r.face_name for r in at(records[0].variant)] if records else [], "variants": main,
             "sweeps": sweeps, "comparison": _comparison(main, at, synthetic)}
 

@@ -1,7 +1,5 @@
-"""The Markdown report, tables and PNG plots of ``candidefit evaluate`` (matplotlib, Agg):
-:func:`write_report` writes ``report.md``, ``results.json``, ``records.csv``, ``boxplots.png``
-(the paper's Fig. 4), ``lambda_t.png``, ``lambda_c.png``, ``noise.png`` and ``per_face.png``
-(Fig. 5), on real data per group of faces (``annotated``, ``dlib``)."""
+"""The Markdown report, tables and PNG plots of ``candidefit evaluate`` (:func:`write_report`; the
+paper's Fig. 4 ``boxplots.png`` and Fig. 5 ``per_face.png``, the sweeps, per group of real faces)."""
 
 from __future__ import annotations
 
@@ -10,17 +8,23 @@ import io
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import fields
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from candidefit.evaluation.identity import identity_tables
+from candidefit.evaluation.protocol import FitConfig, FitRecord
+from candidefit.io.fileset import FileSet, listed_files
 from candidefit.util.atomic import atomic_path, cannot_write
+from candidefit.util.jsonable import to_jsonable
+from candidefit.util.paths import shown_path
 
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "check_run_folder", "write_run"]
+           "table_csv", "commit_run", "check_run_folder"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
@@ -47,27 +51,39 @@ def _pct(x) -> str:
     return "–" if x is None else f"{100 * x:.3g}%"
 
 
+#: The per-variant table's columns: (header, summary key, synthetic faces only).
+_MAIN_COLUMNS = (("mse_px2", "mse_px2", False), ("×floor", "mse_to_noise_floor", True),
+                 ("e_flip mean", "e_flip_mean", False), ("e_flip max", "e_flip_max", False),
+                 ("faces flipped", "e_flip_trial_fraction", False), ("e_flipw mean", "e_flipw_mean", False),
+                 ("AU", "estimated_animation_units", False), ("SU", "estimated_shape_units", False),
+                 ("ms/fit", "time_ms_median", False), ("vertex_mse", "vertex_mse", True),
+                 ("SU err", "shape_param_rmse", True), ("AU err", "animation_param_rmse", True))
+#: A sweep table's columns after the variant, the swept value and the subsets.
+_SWEEP_COLUMNS = (("mse_px2", "mse_px2", False), ("noise floor", "noise_floor", True),
+                  ("e_flip mean", "e_flip_mean", False), ("faces flipped", "e_flip_trial_fraction", False),
+                  ("vertex_mse", "vertex_mse", True))
+
+
+def _columns(spec, synthetic: bool) -> tuple[list[str], list[str]]:
+    """Headers and keys of the columns of ``spec`` shown for this data."""
+    cols = [(h, k) for h, k, synthetic_only in spec if synthetic or not synthetic_only]
+    return [h for h, _ in cols], [k for _, k in cols]
+
+
+def _cells(s: dict, keys: Sequence[str]) -> list[str]:
+    """The cells of ``keys`` of ``s``: a ``..._fraction`` in percent, else :func:`_fmt`."""
+    return [_pct(s.get(k)) if k.endswith("_fraction") else _fmt(s.get(k)) for k in keys]
+
+
+def _failed(s: dict) -> str:
+    return f"{s['failed']}/{s['faces']}"
+
+
 def main_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Headers and rows (strings) of the per-variant table."""
-    synthetic = summary["data"] == "synthetic"
-    headers = ["variant", "mse_px2"] + (["×floor"] if synthetic else []) + [
-        "e_flip mean", "e_flip max", "faces flipped", "e_flipw mean", "AU", "SU", "ms/fit"]
-    if synthetic:
-        headers += ["vertex_mse", "SU err", "AU err"]
-    headers += ["failed"]
-    rows = []
-    for v, s in summary["variants"].items():
-        row = [v, _fmt(s["mse_px2"])]
-        if synthetic:
-            row.append(_fmt(s.get("mse_to_noise_floor")))
-        row += [_fmt(s["e_flip_mean"]), _fmt(s["e_flip_max"]), _pct(s["e_flip_trial_fraction"]),
-                _fmt(s["e_flipw_mean"]), _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
-                _fmt(s["time_ms_median"])]
-        if synthetic:
-            row += [_fmt(s.get("vertex_mse")), _fmt(s.get("shape_param_rmse")), _fmt(s.get("animation_param_rmse"))]
-        row.append(f"{s['failed']}/{s['faces']}")
-        rows.append(row)
-    return headers, rows
+    heads, keys = _columns(_MAIN_COLUMNS, summary["data"] == "synthetic")
+    return (["variant", *heads, "failed"],
+            [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -81,28 +97,19 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str
 
 def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """Tables of the λ_t, λ_c and noise sweeps, by sweep name."""
-    synthetic = summary["data"] == "synthetic"
+    heads, keys = _columns(_SWEEP_COLUMNS, summary["data"] == "synthetic")
     out = {}
     for name, (key, *_) in SWEEPS.items():
         per = summary.get("sweeps", {}).get(name)
-        if not per:
-            continue
-        headers = ["variant", key, "subsets (SU+AU)", "mse_px2"] + (["noise floor"] if synthetic else []) + [
-            "e_flip mean", "faces flipped"] + (["vertex_mse"] if synthetic else []) + ["failed"]
-        rows = []
-        for v, items in per.items():
-            for it in items:
-                sub = ("–" if it["shape_subsets"] is None else f"{it['shape_subsets']}+{it['animation_subsets']}")
-                row = [v, _fmt(it[key]), sub, _fmt(it["mse_px2"])]
-                if synthetic:
-                    row.append(_fmt(it.get("noise_floor")))
-                row += [_fmt(it["e_flip_mean"]), _pct(it["e_flip_trial_fraction"])]
-                if synthetic:
-                    row.append(_fmt(it.get("vertex_mse")))
-                row.append(f"{it['failed']}/{it['faces']}")
-                rows.append(row)
-        out[name] = (headers, rows)
+        if per:
+            out[name] = (["variant", key, "subsets (SU+AU)", *heads, "failed"],
+                         [[v, _fmt(it[key]), _subsets(it), *_cells(it, keys), _failed(it)]
+                          for v, items in per.items() for it in items])
     return out
+
+
+def _subsets(s: dict) -> str:
+    return "–" if s["shape_subsets"] is None else f"{s['shape_subsets']}+{s['animation_subsets']}"
 
 
 # --- Plots ----------------------------------------------------------------------------------------
@@ -125,20 +132,14 @@ def _save(fig, path: Path) -> Path:
 
 def _main_records(records, summary):
     """Records of the main configuration per variant: {variant: [FitRecord in face order]}."""
-    from candidefit.evaluation.protocol import FitConfig
-
-    noise = summary["noise_px"]
-    out = {}
-    for v in summary["variants"]:
-        c = FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], noise)
-        out[v] = [r for r in records if r.config == c]
-    return out
+    configs = {v: FitConfig.make(v, summary["lambda_t"], summary["lambda_c"], summary["noise_px"])
+               for v in summary["variants"]}
+    return {v: [r for r in records if r.config == c] for v, c in configs.items()}
 
 
 def _groups(summary: dict) -> list:
     """The groups of real faces present (``[None]``: one pooled set, e.g. synthetic data)."""
-    groups = list(summary.get("groups") or {})
-    return groups if groups else [None]
+    return list(summary.get("groups") or {}) or [None]
 
 
 def _mse_eflip_boxes(plt, per: dict, figsize, note: str, **boxplot):
@@ -204,9 +205,7 @@ def plot_sweep(summary: dict, name: str, path: Path) -> Path:
         panels.append(("vertex_mse", "vertex MSE (model units²)"))
     for (metric, title), ax in zip(panels, free, strict=True):
         for v, items in per.items():
-            xs = [it[key] for it in items]
-            ys = [np.nan if it[metric] is None else it[metric] for it in items]
-            ax.plot(xs, ys, "o-", label=v)
+            ax.plot([it[key] for it in items], np.array([it[metric] for it in items], float), "o-", label=v)
         items = next(iter(per.values()))
         if metric == "mse_px2" and synthetic and name == "noise":
             ax.plot([it[key] for it in items], [it.get("noise_floor") for it in items], "k--", lw=1,
@@ -268,10 +267,6 @@ def table_csv(header: Sequence[str], rows: Iterable[Sequence]) -> str:
 
 def records_csv(records) -> str:
     """All records as CSV text (one row per face and fit configuration)."""
-    from dataclasses import fields
-
-    from candidefit.evaluation.protocol import FitRecord
-
     names = [f.name for f in fields(FitRecord) if f.name not in FitRecord.VECTOR_FIELDS]
     return table_csv(names, ([getattr(r, n) for n in names] for r in records))
 
@@ -281,18 +276,12 @@ _RUN_FILES = re.compile(r"(report|prior_study)\.md|records\.csv|\w+\.png")
 
 
 def _run_set(folder: Path, manifest: str):
-    from candidefit.io.fileset import FileSet
-
     return FileSet(folder, manifest, owned=lambda name: _RUN_FILES.fullmatch(name) is not None,
                    marks=("candidefit_version", "model_fingerprint"))
 
 
 def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report: str = "report.md") -> None:
-    """Refuse (InputError naming the file) before any work what :func:`commit_run` would refuse after
-    it: a ``manifest`` that is not candidefit's, a file it lists that changed since, a ``report`` of
-    the user's (the plots a run writes are known only after it)."""
-    from candidefit.io.fileset import listed_files
-
+    """Refuse before any work what :func:`commit_run` would refuse after it (InputError naming the file)."""
     folder = Path(out_dir)
     if folder.is_dir():
         with _run_set(folder, manifest) as files:  # the manifest checked (and read) here, and once below
@@ -303,14 +292,10 @@ def check_run_folder(out_dir: str | Path, manifest: str = "results.json", report
 
 def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mapping[str, Callable[[Path], Path]],
                texts: Callable[[dict[str, str]], dict[str, str]]) -> list[Path]:
-    """Write a run's files into ``out_dir`` (made if missing) as one set
-    (:class:`candidefit.io.fileset.FileSet`): each figure ``NAME.png`` (``figures``: name -> plot of a
-    path), the ``texts(plots)`` (file name -> text; plots: figure name -> file name), then the JSON
-    ``manifest`` (``summary`` with ``outputs.files`` listing the others) last; the files of the
-    previous run's set that this one lacks are removed, other files left. Returns the paths written."""
+    """Write a run's files into ``out_dir`` as one :class:`~candidefit.io.fileset.FileSet`: each figure
+    ``NAME.png`` (``figures``: name -> plot of a path), ``texts(plots)`` (file name -> text), the JSON
+    ``manifest`` last; the previous set's files this one lacks are removed. Returns the paths written."""
     from candidefit.photo.outputs import write_set_file
-    from candidefit.util.jsonable import to_jsonable
-    from candidefit.util.paths import shown_path
 
     folder = Path(out_dir)
     try:
@@ -325,15 +310,6 @@ def commit_run(out_dir: str | Path, manifest: str, summary: dict, figures: Mappi
         listing = files.listing()
         files.commit({**to_jsonable(summary), "outputs": {"files": listing}})
     return [folder / f["name"] for f in listing] + [folder / manifest]
-
-
-def write_run(out_dir: str | Path, figures: Mapping[str, Callable[[Path], Path]], report: Callable[[dict], str],
-              summary: dict, records_text: str) -> list[Path]:
-    """A run's files as one set (:func:`commit_run`): each figure ``NAME.png`` (``figures``: name ->
-    plot of a path), ``report.md`` (``report(plots)``, plots: name -> file name), ``records.csv``,
-    then ``results.json``."""
-    return commit_run(out_dir, "results.json", summary, figures,
-                      lambda plots: {"report.md": report(plots), "records.csv": records_text})
 
 
 def _images(plots: dict[str, str], labels: dict[str, str]) -> list[str]:
@@ -403,7 +379,7 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
         parts += ["## Estimable parameters", "",
                   markdown_table(["scheme", "pairs", "action units", "shape units", "subsets (SU+AU)"],
                                  [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
-                                   f"{v['shape_subsets']}+{v['animation_subsets']}"] for k, v in est.items()]),
+                                   _subsets(v)] for k, v in est.items()]),
                   "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
     for name, (_, title, *_) in SWEEPS.items():
         tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
@@ -432,25 +408,23 @@ def _comparison_lines(block: dict) -> list[str]:
 
 
 def write_report(result, out_dir: str | Path, command: str | None = None) -> list[Path]:
-    """Write the report's files into ``out_dir`` (created if missing, every file atomically;
-    ``command``: the command line, quoted in the report) and return their paths: on MUCT data
-    the plots ``distributions.png``, ``cameras.png`` and ``consistency.png``."""
+    """Write the report's files into ``out_dir`` (``command``: quoted in the report); their paths."""
     s, recs = result.summary, result.records
     figures: dict[str, Callable[[Path], Path]]
     if s.get("data") == "muct":
+        report = muct_markdown_report
         figures = {"distributions": partial(plot_muct_distributions, recs, s)}
         if s["cameras"]:
             figures["cameras"] = partial(plot_muct_cameras, s)
         figures["consistency"] = partial(plot_muct_consistency, s)
-        return write_run(out_dir, figures, lambda plots: muct_markdown_report(s, plots, command), s,
-                         records_csv(recs))
-    figures = {"boxplots": partial(plot_boxplots, recs, s)}
-    if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
-        figures["per_face"] = partial(plot_per_face, recs, s)
-    for name in SWEEPS:
-        if s.get("sweeps", {}).get(name):
-            figures[name] = partial(plot_sweep, s, name)
-    return write_run(out_dir, figures, lambda plots: markdown_report(s, plots, command), s, records_csv(recs))
+    else:
+        report = markdown_report
+        figures = {"boxplots": partial(plot_boxplots, recs, s)}
+        if any(v in s["variants"] for v in ("A-WP", "DLT-S", "DLT-S-lambda")):
+            figures["per_face"] = partial(plot_per_face, recs, s)
+        figures.update({name: partial(plot_sweep, s, name) for name in SWEEPS if s.get("sweeps", {}).get(name)})
+    return commit_run(out_dir, "results.json", s, figures, lambda plots: {
+        "report.md": report(s, plots, command), "records.csv": records_csv(recs)})
 
 
 # --- MUCT (candidefit evaluate muct) --------------------------------------------------------------
@@ -460,34 +434,27 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     and consistency), the frontal faces, MSE and folded faces per camera, the targets."""
     out = {}
     pp = summary["paper_protocol"]
-    rows = []
-    for v, s in pp["variants"].items():
-        paper = [("–" if x is None else f"{x:g}") for x in (s["paper_mse_px2"], s["paper_e_flip_mean"])]
-        rows.append([v, _fmt(s["mse_px2"]), paper[0], _fmt(s["e_flip_mean"]),
-                     paper[1], _pct(s["e_flip_trial_fraction"]),
-                     _fmt(s["estimated_animation_units"]), _fmt(s["estimated_shape_units"]),
-                     f"{s['failed']}/{pp['faces']}"])
+    rows = [[v, _fmt(s["mse_px2"]), _paper(s["paper_mse_px2"]), _fmt(s["e_flip_mean"]), _paper(s["paper_e_flip_mean"]),
+             *_cells(s, ("e_flip_trial_fraction", "estimated_animation_units", "estimated_shape_units")),
+             f"{s['failed']}/{pp['faces']}"] for v, s in pp["variants"].items()]
     est = pp["estimable"]
     rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
                  f"{est['shape_units']} (paper 12)", ""])
     out[f"paper protocol: {pp['faces']} frontal faces (paper: 104)"] = (
         ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
-    rows = []
-    for v, s in summary["variants"].items():
-        rows.append([v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]),
-                     _fmt(s["e_flip_mean"]), _fmt(s["e_flip_p90"]), _pct(s["e_flip_trial_fraction"]),
-                     _fmt(s["identity_icc"]), _fmt(s["identity_within_over_between"]),
-                     _fmt(s["rig_yaw_sd_deg"]), _fmt(s["rig_pitch_sd_deg"]),
-                     _fmt(s["mirror_yaw_deg_median"]), _fmt(s["time_ms_median"]), f"{s['failed']}/{s['faces']}"])
+    keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_p90", "e_flip_trial_fraction",
+            "identity_icc", "identity_within_over_between", "rig_yaw_sd_deg", "rig_pitch_sd_deg",
+            "mirror_yaw_deg_median", "time_ms_median")
     out[f"all {summary['faces']} faces ({summary['subset']})"] = (
         ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
-         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"], rows)
+         "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"],
+        [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
-        rows = [[v, _fmt(s["mse_px2"]), _fmt(s["mse_px2_median"]), _fmt(s["mse_px2_p90"]), _fmt(s["e_flip_mean"]),
-                 _pct(s["e_flip_trial_fraction"]), f"{s['failed']}/{s['faces']}"] for v, s in fr["variants"].items()]
         out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
-            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"], rows)
+            ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"],
+            [[v, *_cells(s, ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")),
+              _failed(s)] for v, s in fr["variants"].items()])
     cams = summary["cameras"]
     if cams:
         heads = ["variant"] + [f"{c} ({b['faces']})" for c, b in cams.items()]
@@ -501,10 +468,12 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
              "–" if t["met"] is None else ("met" if t["met"] else "MISSED")] for k, t in tg.items()])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
-        from candidefit.evaluation.identity import identity_tables
-
         out.update(identity_tables(it))
     return out
+
+
+def _paper(x) -> str:
+    return "–" if x is None else f"{x:g}"
 
 
 def _target_cell(key: str, x) -> str:
@@ -536,10 +505,8 @@ def plot_muct_cameras(summary: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.4))
     xs = np.arange(len(cams))
     for v in summary["variants"]:
-        med = [cams[c]["variants"][v]["mse_px2_median"] for c in cams]
-        fold = [cams[c]["variants"][v]["e_flip_trial_fraction"] for c in cams]
-        axes[0].plot(xs, [np.nan if m is None else m for m in med], marker="o", label=v)
-        axes[1].plot(xs, [np.nan if f is None else 100 * f for f in fold], marker="o", label=v)
+        for ax, key, scale in ((axes[0], "mse_px2_median", 1), (axes[1], "e_flip_trial_fraction", 100)):
+            ax.plot(xs, scale * np.array([cams[c]["variants"][v][key] for c in cams], float), marker="o", label=v)
     for ax, title in ((axes[0], "median MSE (px²)"), (axes[1], "faces folded (%)")):
         ax.set_xticks(xs, [f"camera {c}" for c in cams])
         ax.set_title(title)
@@ -557,15 +524,14 @@ def plot_muct_consistency(summary: dict, path: Path) -> Path:
     cons = summary["consistency"]
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     xs = np.arange(len(variants))
-    icc = [summary["variants"][v]["identity_icc"] for v in variants]
-    axes[0].bar(xs, [np.nan if x is None else x for x in icc])
+    axes[0].bar(xs, np.array([summary["variants"][v]["identity_icc"] for v in variants], float))
     axes[0].set_title("identity: mean ICC of the shape units (higher = better)")
     axes[0].set_ylim(0, 1)
     pairs = sorted({p for v in variants for p in cons[v]["rig"]["pairs"]})
     w = 0.8 / max(len(pairs), 1)
     for k, pname in enumerate(pairs):
-        sd = [cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants]
-        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, [np.nan if x is None else x for x in sd], w, label=pname)
+        sd = np.array([cons[v]["rig"]["pairs"].get(pname, {}).get("yaw_diff_sd_deg") for v in variants], float)
+        axes[1].bar(xs + (k - (len(pairs) - 1) / 2) * w, sd, w, label=pname)
     axes[1].set_title("rig: SD of yaw(camera) − yaw(a) over subjects (°)")
     if pairs:
         axes[1].legend(fontsize=7)
@@ -631,14 +597,13 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                                 or "none"), ""]
     cons = summary["consistency"].get("DLT-S-lambda")
     if cons:
-        rows = [[k, str(p["shots"]), _fmt(p["yaw_diff_mean_deg"]), _fmt(p["yaw_diff_sd_deg"]),
-                 _fmt(p["pitch_diff_mean_deg"]), _fmt(p["pitch_diff_sd_deg"])] for k, p in cons["rig"]["pairs"].items()]
+        rows = [[k, *_cells(p, ("shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
+                                "pitch_diff_sd_deg"))] for k, p in cons["rig"]["pairs"].items()]
         if rows:
             parts += ["## Rig consistency (DLT-S-lambda)", "",
                       markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"],
                                      rows), ""]
-        rows = [[n, _fmt(u["icc"]), _fmt(u["within_over_between"]), str(u["faces"])]
-                for n, u in cons["identity"]["units"].items()]
+        rows = [[n, *_cells(u, ("icc", "within_over_between", "faces"))] for n, u in cons["identity"]["units"].items()]
         if rows:
             parts += ["## Identity consistency per shape unit (DLT-S-lambda)", "",
                       markdown_table(["shape unit", "ICC", "σw/σb", "faces"], rows), ""]

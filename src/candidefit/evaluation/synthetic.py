@@ -6,18 +6,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from candidefit import geometry as cams
 from candidefit.errors import InputError
+from candidefit.fit.contour import silhouette_points
+from candidefit.fit.options import FitOptions
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
+from candidefit.fit.setup import FitSetup, prepare
 from candidefit.model.candide import CandideModel
-
-if TYPE_CHECKING:
-    from candidefit.fit.setup import FitSetup
 
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")
@@ -28,15 +27,9 @@ __all__ = ["JAW_MODES", "SyntheticConfig", "SyntheticFace", "max_displacement", 
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """The ranges of the synthetic faces.
-
-    Displacements in model units (the head is about 2 tall): ``shape_amplitude`` and
-    ``animation_amplitude`` (largest displacement one unit may cause), ``distance_range`` and
-    ``offset_range`` (x, y); ``active_action_units`` per face (None: all); the pose half-widths
-    ``yaw_range``, ``pitch_range``, ``roll_range`` (degrees); ``focal_length`` and ``image_size``
-    (pixels, principal point at the centre); ``noise_px`` (σ per coordinate); ``max_resample``
-    redraws of a folded mesh; ``jaw``: the jaw-line points on the projected outline
-    (``silhouette``, fit with ``contour="dynamic"``) or at their vertices (``vertices``, fixed)."""
+    """The ranges of the synthetic faces: displacements in model units (the head is about 2 tall), the
+    pose half-widths in degrees, ``active_action_units`` per face (None: all), ``noise_px`` σ per
+    coordinate; ``jaw``: the jaw points on the projected outline (``silhouette``) or at their vertices."""
 
     shape_amplitude: float = 0.1
     animation_amplitude: float = 0.1
@@ -54,14 +47,11 @@ class SyntheticConfig:
 
     def validated(self) -> SyntheticConfig:
         """Check the ranges; raise :class:`InputError` naming the bad one."""
-        def finite_nonneg(name):
+        for name in ("shape_amplitude", "animation_amplitude", "yaw_range", "pitch_range",
+                     "roll_range", "offset_range", "noise_px"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v!r}")
-
-        for name in ("shape_amplitude", "animation_amplitude", "yaw_range", "pitch_range",
-                     "roll_range", "offset_range", "noise_px"):
-            finite_nonneg(name)
         lo, hi = self.distance_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"distance_range must satisfy 0 < low <= high, got {self.distance_range}")
@@ -81,11 +71,8 @@ class SyntheticConfig:
 
 @dataclass(frozen=True, eq=False)
 class SyntheticFace:
-    """One synthetic face and its ground truth: the true parameters ``shape``, ``animation``
-    (``active_units`` non-zero), pose (``yaw``, ``pitch``, ``roll``, degrees), ``camera`` and mesh
-    ``v_true``; ``clean_points`` (scheme order, NaN rows: no vertex) and the unit ``noise_pattern``
-    (the points at σ are ``clean_points + σ·pattern``); ``noise_px``, ``resamples`` (folded draws
-    thrown away), ``jaw`` (:class:`SyntheticConfig`) and ``index`` in its batch."""
+    """One synthetic face and its ground truth (parameters, pose in degrees, ``camera``, mesh ``v_true``);
+    the points at σ are ``clean_points + σ·noise_pattern``; ``resamples``: folded draws thrown away."""
 
     index: int
     shape: np.ndarray
@@ -154,10 +141,8 @@ def face_seeds(seed: int, n: int) -> list[np.random.SeedSequence]:
 
 
 class SyntheticGenerator:
-    """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces;
-    what they share (unit displacements, fold-free limits, the contour setup) is computed once.
-    A face depends only on its seed, bit for bit, not on its batch. InputError naming the field
-    for bad ranges."""
+    """Draws the synthetic faces of one model, scheme and configuration, vectorised over faces; a face
+    depends only on its seed, not on its batch. InputError naming the field for bad ranges."""
 
     #: Faces drawn together (bounds the (B, N, 3) arrays of the fold test).
     chunk_size = 64
@@ -180,9 +165,6 @@ class SyntheticGenerator:
         # jaw="silhouette": the fit's dynamic-contour setup and the feature points it moves
         self._contour: tuple[FitSetup, np.ndarray] | None = None
         if config.jaw == "silhouette":
-            from candidefit.fit.options import FitOptions
-            from candidefit.fit.setup import prepare
-
             setup = prepare(model, scheme, FitOptions(method="DLT", contour="dynamic"))
             candidates = setup.contour_candidates
             assert candidates is not None  # prepare sets them for contour="dynamic"
@@ -269,8 +251,6 @@ class SyntheticGenerator:
                         clean: np.ndarray) -> np.ndarray:
         """``clean`` with the contour feature points ``points`` moved onto the projected outline
         of the face ``v`` (step 5, :func:`candidefit.fit.contour.silhouette_points`)."""
-        from candidefit.fit.contour import silhouette_points
-
         centre = camera.project(v[self._used].mean(axis=0)[None])[0]
         out = clean.copy()
         out[points] = silhouette_points(setup, camera, p, centre)
