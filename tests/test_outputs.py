@@ -11,6 +11,7 @@ import fcntl
 import hashlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -354,7 +355,11 @@ def test_an_edited_manifest_is_refused_and_a_reformatted_one_is_not(einstein_fit
     assert json.loads(path.read_text())["outputs"]["manifest_sha256"] == doc["outputs"]["manifest_sha256"]
     path.write_text(json.dumps(json.loads(path.read_text()), indent=4, sort_keys=True))  # the same content
     write_outputs(einstein_fit, tmp_path, model=model)
-    for edit in ({"my_note": "left eye occluded"}, {"faces": []}):
+    as_jq = re.sub(r"(?<![\w.])(-?\d+)\.0(?![\d.e])", r"\1", path.read_text())  # jq writes 0.0 as 0
+    assert as_jq != path.read_text()
+    path.write_text(as_jq)
+    write_outputs(einstein_fit, tmp_path, model=model)
+    for edit in ({"my_note": "left eye occluded"}, {"faces": []}, {"image_size": [float("nan"), 1.0]}):
         edited = {**json.loads(path.read_text()), **edit}
         path.write_text(json.dumps(edited))
         before = _contents(tmp_path)

@@ -73,16 +73,22 @@ def _missing_marks(doc: dict, marks: Iterable[str]) -> list[str]:
 
 
 def _own_digest(doc: dict) -> str:
-    """The sha256 of a manifest's content without ``outputs.manifest_sha256`` (keys sorted, no spaces)."""
+    """The sha256 of a manifest's content without ``outputs.manifest_sha256``: its keys sorted, every
+    number a float (``0`` and ``0.0`` alike, as ``jq`` rewrites them); ValueError for NaN or inf."""
     outputs = {k: v for k, v in doc["outputs"].items() if k != "manifest_sha256"}
-    text = json.dumps({**doc, "outputs": outputs}, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    content = json.loads(json.dumps({**doc, "outputs": outputs}), parse_int=float)
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def _edited(doc: dict) -> bool:
-    """Whether a manifest was changed since :meth:`FileSet.commit` wrote it (False: no digest recorded)."""
+    """Whether a manifest was changed since :meth:`FileSet.commit` wrote it (False: no digest recorded;
+    True: a NaN or inf, which no commit writes)."""
     recorded = doc["outputs"].get("manifest_sha256")
-    return isinstance(recorded, str) and recorded != _own_digest(doc)
+    try:
+        return isinstance(recorded, str) and recorded != _own_digest(doc)
+    except ValueError:
+        return True
 
 
 def _changed(path: Path, sha256: str | None) -> bool:
@@ -218,8 +224,7 @@ class FileSet:
         file cannot be written (the previous set stays)."""
         target = self.folder / self.manifest
         try:
-            as_read = json.loads(json.dumps(document, allow_nan=False))  # the keys and numbers as read back
-            document["outputs"]["manifest_sha256"] = _own_digest(as_read)
+            document["outputs"]["manifest_sha256"] = _own_digest(document)
             text = json.dumps(document, indent=2, allow_nan=False) + "\n"
             with signals_deferred():
                 tmp_manifest = self._temps[self.manifest] = temp_path(self.folder, ".json")
