@@ -58,9 +58,9 @@ def test_pose_dicts_are_copies(chunk, model):
 def test_local_cluster_workers_run_without_the_profiler(dask_env_skip):
     import dask
 
-    from candidefit.batch.runner import LOCAL_CLUSTER_CONFIG, _Cluster
+    from candidefit.batch.runner import LOCAL_CLUSTER_CONFIG, _cluster
 
-    with _Cluster(None, 1) as c:
+    with _cluster(None, 1) as c:
         got = c.client.run(lambda: (dask.config.get("distributed.worker.profile.enabled"),
                                     dask.config.get("distributed.admin.tick.interval")))
     assert list(got.values()) == [(False, LOCAL_CLUSTER_CONFIG["distributed.admin.tick.interval"])]

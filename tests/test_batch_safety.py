@@ -573,7 +573,7 @@ def test_bad_only_input_is_refused_before_anything_starts(in_process, shared_dir
     FIFO is never opened)."""
     import candidefit.batch.runner as runner
 
-    monkeypatch.setattr(runner, "_Cluster", None)  # any cluster start would fail loudly
+    monkeypatch.setattr(runner, "_cluster", None)  # any cluster start would fail loudly
     d = tmp_path / "in"
     d.mkdir()
     (d / "face.pts").write_bytes((shared_dir / "images" / "einstein.pts").read_bytes())
@@ -595,7 +595,7 @@ def test_a_bad_scheme_is_refused_before_anything_starts(in_process, pts, shared_
     naming --scheme, exit 2, no cluster, no -o folder."""
     import candidefit.batch.runner as runner
 
-    monkeypatch.setattr(runner, "_Cluster", None)
+    monkeypatch.setattr(runner, "_cluster", None)
     source = shared_dir / "muct" / "muct68.csv" if table else pts
     out = tmp_path / "deep" / "out"
     rc, err = _main(capsys, str(source), "-o", str(out), "--scheme", "bogus", *PTS_ARGS)
@@ -794,7 +794,7 @@ def test_distributed_logs_are_silenced_while_a_local_cluster_shuts_down(dask_env
     plugin = type("P", (_LogLevelAtTeardown, WorkerPlugin), {})(str(tmp_path))
     seen: list[int] = []
     before = logging.getLogger("distributed").level
-    with runner._Cluster(None, 1) as c:
+    with runner._cluster(None, 1) as c:
         c.client.register_plugin(plugin)
         close = c.cluster.close
 

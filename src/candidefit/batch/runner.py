@@ -7,10 +7,11 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
-from contextlib import suppress
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager, suppress
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from candidefit.batch import dataset
@@ -62,12 +63,8 @@ class BatchPlugin(_PluginBase):
 
 @dataclass
 class BatchSummary:
-    """What the dataset holds (also the inputs of earlier runs into it): ``units``, ``faces`` and
-    ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`); what this run did:
-    ``units_run``, ``faces_run``, ``seconds`` (cluster start-up included), ``faces_per_s``, the
-    cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh),
-    ``memory_per_worker_mb``; ``complete`` False when interrupted (by the signal named
-    ``interrupted_by``)."""
+    """What the dataset holds (``units``, ``faces``, ``failures``, the first :data:`MAX_LISTED`
+    ``failed`` lines) and what this run did (``seconds`` with the cluster's start-up)."""
 
     output: str
     units: int = 0
@@ -86,8 +83,6 @@ class BatchSummary:
     interrupted_by: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
         return asdict(self)
 
 
@@ -100,85 +95,59 @@ def _have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
-class _Cluster:
-    """A Dask client: connected to ``scheduler``, or to a local cluster of ``workers`` processes
-    (one thread each) that it owns and closes (``with`` block)."""
+@contextmanager
+def _cluster(scheduler: str | None, workers: int | None) -> Iterator[SimpleNamespace]:
+    """A Dask ``client`` (and its ``dashboard`` link, None without bokeh): connected to
+    ``scheduler``, or to a local ``cluster`` of ``workers`` processes (one thread each) that it
+    owns and closes."""
+    from distributed import Client
 
-    def __init__(self, scheduler: str | None, workers: int | None):
-        self.scheduler_arg, self.n_workers = scheduler, workers
-        self.cluster: Any = None
-        self.client: Any = None
+    c = SimpleNamespace(client=None, cluster=None, dashboard=None)
+    try:
+        if scheduler:
+            try:
+                c.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise scheduler_error(scheduler, "cannot reach it", exc) from None
+        else:
+            import dask
+            from distributed import LocalCluster
 
-    def __enter__(self) -> _Cluster:
-        from distributed import Client
-
+            with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
+                c.cluster = LocalCluster(n_workers=workers or usable_cpus(), threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                         silence_logs=logging.ERROR, worker_dashboard_address=None)
+            c.client = Client(c.cluster)
+        if _have("bokeh"):
+            with suppress(Exception):  # a scheduler without a dashboard
+                c.dashboard = c.client.dashboard_link
+        yield c
+    finally:
+        levels = _silence_logs()  # the shutdown's connection errors are no news (a SIGTERM's traceback)
         try:
-            if self.scheduler_arg:
-                try:
-                    self.client = Client(self.scheduler_arg, timeout=SCHEDULER_TIMEOUT_S)
-                except (OSError, TimeoutError, ValueError) as exc:
-                    raise scheduler_error(self.scheduler_arg, "cannot reach it", exc) from None
-            else:
-                import dask
-                from distributed import LocalCluster
-
-                n = self.n_workers or usable_cpus()
-                with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
-                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                                dashboard_address="127.0.0.1:0",
-                                                silence_logs=logging.ERROR, worker_dashboard_address=None)
-                self.client = Client(self.cluster)
-        except BaseException:
-            self.__exit__(None, None, None)
-            raise
-        return self
-
-    @property
-    def dashboard(self) -> str | None:
-        if not _have("bokeh"):
-            return None
-        try:
-            return self.client.dashboard_link
-        except Exception:  # noqa: BLE001 - a scheduler without a dashboard
-            return None
-
-    def __exit__(self, *exc) -> None:
-        restore = _silence_logs()  # the shutdown's connection errors are no news (a SIGTERM's traceback)
-        try:
-            if self.client is not None and self.cluster is not None:
-                _on_workers(self.client, _silence_worker_logs)  # our own workers only, never a user's cluster's
-            for part in (self.client, self.cluster):
+            if c.client is not None and c.cluster is not None:
+                _on_workers(c.client, _silence_logs)  # our own workers only, never a user's cluster's
+            for part in (c.client, c.cluster):
                 if part is not None:
                     with suppress(Exception):  # closing what may already be gone
                         part.close()
         finally:
-            self.client = self.cluster = None
-            restore()
+            for lg, level in levels:
+                lg.setLevel(level)
 
 
 #: The loggers silenced while a cluster shuts down (and their children).
 _SHUTDOWN_LOGGERS = ("distributed", "tornado", "asyncio")
 
 
-def _silence_logs() -> Callable[[], None]:
-    """Silence the loggers of :data:`_SHUTDOWN_LOGGERS` in this process; the function that
-    restores their levels."""
+def _silence_logs() -> list[tuple[logging.Logger, int]]:
+    """Silence the loggers of :data:`_SHUTDOWN_LOGGERS` in this process; their levels before."""
     names = [n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] in _SHUTDOWN_LOGGERS]
     loggers = [logging.getLogger(n) for n in dict.fromkeys([*_SHUTDOWN_LOGGERS, *names])]
     levels = [(lg, lg.level) for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)
-
-    def restore() -> None:
-        for lg, level in levels:
-            lg.setLevel(level)
-
-    return restore
-
-
-def _silence_worker_logs() -> None:
-    """:func:`_silence_logs` on a worker (for good: it is shutting down)."""
-    _silence_logs()
+    return levels
 
 
 def _on_workers(client, function, seconds: float = 5.0) -> None:
@@ -255,11 +224,9 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 @dataclass(frozen=True)
 class BatchHooks:
-    """Where :func:`run` reports: ``progress(done, total)`` with the items (faces, photos,
-    frames) done; ``report(line)`` the cluster and its dashboard; ``warn(line)`` each problem
-    found while planning and each warning of the workers' fits (default :func:`warnings.warn`);
-    ``interrupted(summary)`` the partial summary of an interrupted run (what the dataset holds
-    then), before the interruption is raised again.
+    """Where :func:`run` reports: ``progress(done, total)`` of the items (faces, photos, frames);
+    ``report(line)`` the cluster; ``warn(line)`` each problem (default :func:`warnings.warn`);
+    ``interrupted(summary)`` the partial summary, before the interruption is raised again.
 
     >>> BatchHooks().progress is None
     True
@@ -455,15 +422,14 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
     """Send ``todo`` to the cluster and write each partition as it comes back."""
     from distributed import as_completed
 
-    with _Cluster(job.scheduler, job.workers) as c:
+    with _cluster(job.scheduler, job.workers) as c:
         client = c.client
         info = client.scheduler_info()
         summary.workers = len(info.get("workers", {}))
         summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
         job.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
-        job.report(f"dashboard: {summary.dashboard}" if summary.dashboard
-                         else "dashboard: not available (pip install bokeh)")
+        job.report(f"dashboard: {summary.dashboard or 'not available (pip install bokeh)'}")
         client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
         job.progress(done, total)
         futures = {client.submit(run_unit, u, job.config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u

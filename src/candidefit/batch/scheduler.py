@@ -70,7 +70,7 @@ def check_scheduler(address: str, timeout: float) -> None:
         scheme, location = parse_address(address)
         host, port = parse_host_port(location)
     except (ValueError, TypeError):
-        return  # distributed's own error, one line (runner._Cluster)
+        return  # distributed's own error, one line (runner._cluster)
     if scheme != "tcp":
         return
     deadline = time.monotonic() + timeout
