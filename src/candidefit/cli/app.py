@@ -16,6 +16,8 @@ from typing import Any
 
 import typer
 
+from candidefit.cli.batch import batch
+from candidefit.cli.bench import bench
 from candidefit.cli.common import (
     SCHEMES,
     HelpCommand,
@@ -31,7 +33,10 @@ from candidefit.cli.common import (
     stdout_line,
 )
 from candidefit.cli.common import print_json as _print_json
+from candidefit.cli.evaluate import evaluate
 from candidefit.cli.options import LambdaCOpt, check_scheme
+from candidefit.cli.photo import demo, fit, track
+from candidefit.cli.view import view
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(name="candidefit",
@@ -154,24 +159,12 @@ def _confounded(m, scheme) -> dict[str, dict]:
             for j, ii in confounded_shape_units(scheme.pair_rows(m.S), scheme.pair_rows(m.A)).items()}
 
 
-def _register_commands() -> None:
-    from candidefit.cli.bench import bench
-    from candidefit.cli.evaluate import evaluate
-    from candidefit.cli.photo import demo, fit, track
-    from candidefit.cli.view import view
-
-    app.command(cls=HelpCommand)(fit)
-    app.command(cls=HelpCommand)(track)
-    app.command(cls=HelpCommand)(demo)
-    app.add_typer(evaluate, name="evaluate")
-    app.add_typer(bench, name="bench")
-    app.command(cls=HelpCommand)(view)
-    from candidefit.cli.batch import batch
-
-    app.command(cls=HelpCommand)(batch)
-
-
-_register_commands()
+for command in (fit, track, demo):
+    app.command(cls=HelpCommand)(command)
+app.add_typer(evaluate, name="evaluate")
+app.add_typer(bench, name="bench")
+app.command(cls=HelpCommand)(view)
+app.command(cls=HelpCommand)(batch)
 
 
 @model_app.command("install", cls=HelpCommand)

@@ -5,8 +5,6 @@ interrupted (the partitions written stay; the same command resumes)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -40,16 +38,6 @@ from candidefit.cli.options import (
 from candidefit.errors import InputError
 
 __all__ = ["batch"]
-
-#: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
-@contextmanager
-def _flags_named() -> Iterator[None]:
-    """An InputError of the library names the flags (:func:`~candidefit.cli.common.flagged`):
-    ``resume=False`` as ``--restart``."""
-    try:
-        yield
-    except InputError as exc:
-        raise InputError(flagged(exc.message), exc.path, exc.line, exc.param) from None
 
 
 def _rate(faces_per_s: float) -> str:
@@ -107,7 +95,7 @@ def batch(
     check_scheme(scheme, m)
     if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") for p in inputs):
         ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one")
-    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _flags_named():
+    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar:
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,

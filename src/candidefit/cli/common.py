@@ -93,12 +93,13 @@ def flag_names() -> dict[str, str]:
 
 def cli_message(exc) -> str:
     """The one-line message of a candidefit error, its argument named by its flag
-    (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`), a library hint
+    (:func:`flag_names`, :meth:`~candidefit.errors.InputError.named`, :func:`flagged`), a library hint
     ``give NAME='VALUE'`` as ``give --FLAG VALUE`` and ``fit_image (candidefit fit)`` as ``candidefit fit``."""
     flags = flag_names()
     flag = flags.get(getattr(exc, "param", None) or "")
     text = re.sub(r"\b[a-z]+_\w+ \((candidefit \w+)\)", r"\1", str(exc.named(flag) if flag else exc))
-    return re.sub(r"\bgive (\w+)='([^']*)'", lambda m: f"give {flags[m[1]]} {m[2]}" if m[1] in flags else m[0], text)
+    return flagged(re.sub(r"\bgive (\w+)='([^']*)'", lambda m: f"give {flags[m[1]]} {m[2]}" if m[1] in flags
+                          else m[0], text))
 
 
 #: Library words a message names an argument with, and the flag that sets it (:func:`flagged`).
