@@ -148,14 +148,14 @@ def in_process(dask_env, monkeypatch):
     planning, checks, manifest and partition writing; only the Dask part replaced): the tests of
     the dataset's rules need no cluster start-up. Returns the list of units fitted."""
     import candidefit.batch.runner as runner
-    from candidefit.batch import dataset
     from candidefit.batch.work import run_unit
+    from candidefit.util.atomic import write_file
 
     fitted: list = []
 
     def run_units(job, todo, summary, done, total):
         for u in todo:
-            dataset.write_partition(job.out, u.key, run_unit(u, job.config, job.model))
+            write_file(job.out / u.key, run_unit(u, job.config, job.model))
             fitted.append(u)
             done += u.n_items
         return done

@@ -17,8 +17,8 @@ from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
-__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "write_partition",
-           "remove_dataset", "read", "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
+__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "remove_dataset", "read",
+           "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.
@@ -122,20 +122,6 @@ def locked(out: Path) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def _check_units(units: Any, path: Path) -> None:
-    """Refuse a manifest whose ``units`` are not entries naming partitions of its folder."""
-    if not isinstance(units, list):
-        raise InputError("not a candidefit batch manifest (no list of units)", path)
-    for k, e in enumerate(units):
-        key = e.get("key") if isinstance(e, dict) else None
-        if not (isinstance(key, str) and _KEY.fullmatch(key)):
-            raise InputError(f"unit {k}: {key!r} is not a partition of this dataset (input=NAME/part-NNNNN.parquet)",
-                             path)
-        items = e.get("items")
-        if not (isinstance(items, int) and not isinstance(items, bool) and items >= 0):
-            raise InputError(f"unit {k}: items {items!r} is not a count", path)
-
-
 def load_manifest(out: Path) -> dict | None:
     """The manifest of ``out`` (``format``, ``fingerprint``, ``settings``, ``units``: ``key``,
     ``source``, ``kind``, ``items``; ``inputs``: :mod:`candidefit.batch.inputs`; ``version``), None
@@ -150,7 +136,16 @@ def load_manifest(out: Path) -> dict | None:
         raise InputError(f"cannot read the batch manifest: {exc}", path) from None
     if not isinstance(data, dict) or data.get("format") != _FORMAT:
         raise InputError(f"not a candidefit batch manifest (format {_FORMAT!r} expected)", path)
-    _check_units(data.get("units"), path)
+    if not isinstance(data.get("units"), list):
+        raise InputError("not a candidefit batch manifest (no list of units)", path)
+    for k, e in enumerate(data["units"]):  # each names a partition of this folder
+        key = e.get("key") if isinstance(e, dict) else None
+        if not (isinstance(key, str) and _KEY.fullmatch(key)):
+            raise InputError(f"unit {k}: {key!r} is not a partition of this dataset (input=NAME/part-NNNNN.parquet)",
+                             path)
+        items = e.get("items")
+        if not (isinstance(items, int) and not isinstance(items, bool) and items >= 0):
+            raise InputError(f"unit {k}: items {items!r} is not a count", path)
     return data
 
 
@@ -180,11 +175,6 @@ def _partitions(out: Path) -> list[Path]:
 def done_keys(out: Path) -> set[str]:
     """The partitions on disk (relative keys ``input=SLUG/part-CCCCC.parquet``)."""
     return {p.relative_to(out).as_posix() for p in _partitions(out)}
-
-
-def write_partition(out: Path, key: str, data: bytes) -> Path:
-    """Write one partition's Parquet bytes atomically (temporary file, then rename)."""
-    return write_file(Path(out) / key, data)
 
 
 def remove_stale(out: Path) -> None:

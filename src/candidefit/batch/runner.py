@@ -18,10 +18,11 @@ from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
-from candidefit.batch.units import MuctChunk
+from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
+from candidefit.util.atomic import write_file
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
 from candidefit.util.workers import usable_cpus
@@ -162,12 +163,6 @@ def _on_workers(client, function, seconds: float = 5.0) -> None:
     t = threading.Thread(target=call, daemon=True)
     t.start()
     t.join(seconds)
-
-
-def _memory_mb() -> float:
-    import psutil
-
-    return psutil.Process().memory_info().rss / 1e6
 
 
 def _count(out: Path, keys: Iterable[str]) -> tuple[int, int, list[str]]:
@@ -438,21 +433,17 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
             unit = futures[fut]
             try:
                 data = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: recorded
-                data = _error_partition(unit, job.model, exc)
-            dataset.write_partition(job.out, unit.key, data)
+            except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: one error row
+                failed = FailedInput(unit.input, unit.source, unit.chunk, message=error_message(exc))
+                data = run_unit(failed, BatchConfig(), job.model)
+            write_file(job.out / unit.key, data)  # atomically: a partition on disk is a unit done
             job.written.append(unit.key)
             for note in partition_warnings(data):  # a worker's warnings, reported here (one line each)
                 job.warn(note)
             done += unit.n_items
             job.progress(done, total)
         with suppress(Exception):  # a measurement, never a reason to fail
-            summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
+            import psutil
 
-
-def _error_partition(unit, model, exc: BaseException) -> bytes:
-    """The partition of a unit whose task failed (its error on one row)."""
-    from candidefit.batch.units import FailedInput, error_message
-
-    failed = FailedInput(unit.input, unit.source, unit.chunk, message=error_message(exc))
-    return run_unit(failed, BatchConfig(), model)
+            rss = client.run(lambda: psutil.Process().memory_info().rss)
+            summary.memory_per_worker_mb = [round(v / 1e6, 1) for v in rss.values()]

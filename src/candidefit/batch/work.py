@@ -176,6 +176,8 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
     """The task of one unit: its rows as a Parquet file's bytes, the fit's warnings in its metadata
     (:func:`partition_warnings`); an exception escaping :meth:`WorkUnit.rows` becomes one error row.
     ``model``: outside a Dask worker."""
+    import pyarrow as pa
+
     state = _state(model)
     with warnings.catch_warnings(record=True) as caught:  # for the client to report (partition_warnings)
         # every UserWarning (a truncated video), whatever filters a worker forked from the CLI inherited
@@ -188,14 +190,7 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
     notes = list(dict.fromkeys(" ".join(str(w.message).split()) for w in caught))
     if notes:
         schema = schema.with_metadata({_WARNINGS_KEY: json.dumps(notes)})
-    return _parquet_bytes(rows, schema)
-
-
-def _parquet_bytes(rows: list[dict[str, Any]], schema) -> bytes:
-    """The rows as one Arrow table of ``schema``, written as a Parquet file's bytes; a text cell
-    that is not UTF-8 (a name's surrogate escapes) with ``\\xff`` escapes (Arrow strings are UTF-8)."""
-    import pyarrow as pa
-
+    # a text cell that is not UTF-8 (a name's surrogate escapes) with \xff escapes (Arrow strings are UTF-8)
     text = {f.name for f in schema if pa.types.is_string(f.type)}
     cells = [{c: shown_path(v) if c in text and isinstance(v := r.get(c), str) else r.get(c) for c in schema.names}
              for r in rows]
