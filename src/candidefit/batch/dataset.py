@@ -47,9 +47,7 @@ def _check_entry(path: Path, kind: int) -> None:
 
 
 def check_folder(out: Path) -> None:
-    """Refuse (InputError naming the entry) a dataset folder whose own entries are not what a batch
-    makes: a regular manifest, ``input=*`` folders of regular files, ``_overlays`` of folders and
-    regular files, no symbolic link."""
+    """Refuse (InputError naming it) an entry of ``out`` a batch does not make (a link, a wrong kind)."""
     out = Path(out)
     for name in (MANIFEST, LOCK):
         _check_entry(out / name, stat.S_IFREG)
@@ -65,8 +63,7 @@ def check_folder(out: Path) -> None:
 
 
 def _open_lock(path: Path) -> tuple[int, bool]:
-    """The locked (``flock``) lock file's descriptor and whether this call made it (reopened if its
-    holder removed it meanwhile)."""
+    """The ``flock``-ed lock file's descriptor and whether this call made it."""
     import fcntl
 
     for _ in range(10):
@@ -123,9 +120,7 @@ def locked(out: Path) -> Iterator[None]:
 
 
 def load_manifest(out: Path) -> dict | None:
-    """The manifest of ``out`` (``format``, ``fingerprint``, ``settings``, ``units``: ``key``,
-    ``source``, ``kind``, ``items``; ``inputs``: :mod:`candidefit.batch.inputs`; ``version``), None
-    if there is none; InputError for one that is a link or names anything but partitions of ``out``."""
+    """The manifest of ``out`` (None: none); InputError for one that names anything but its partitions."""
     path = Path(out) / MANIFEST
     _check_entry(path, stat.S_IFREG)
     if not path.is_file():
@@ -151,8 +146,7 @@ def load_manifest(out: Path) -> dict | None:
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
                    previous: dict | None, inputs: dict | None = None) -> dict:
-    """Write the manifest of ``units`` and their ``inputs``' records, keeping those of ``previous``
-    this plan lacks (their partitions stay part of the dataset)."""
+    """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks."""
     from candidefit._version import __version__
 
     entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
@@ -178,8 +172,7 @@ def done_keys(out: Path) -> set[str]:
 
 
 def remove_stale(out: Path) -> None:
-    """Remove the temporary files of killed runs (their processes ended) in ``out``, its partitions
-    and its overlay folders."""
+    """Remove the temporary files of killed runs in ``out``, its partitions and its overlay folders."""
     remove_stale_temp_files(out)
     for d in [*Path(out).glob("input=*"), *Path(out).glob(f"{OVERLAYS}/*")]:
         remove_stale_temp_files(d)
@@ -191,8 +184,7 @@ def _inputs(manifest: dict | None) -> set[str]:
 
 
 def check_owned(out: Path, manifest: dict | None) -> None:
-    """Refuse (InputError naming it) an ``input=*`` folder or an ``_overlays/*`` entry of ``out``
-    that no unit of ``manifest`` (None: the folder has none) names: a batch did not make it."""
+    """Refuse (InputError naming it) an ``input=*`` or ``_overlays/*`` entry no unit of ``manifest`` names."""
     out = Path(out)
     mine = _inputs(manifest)
     why = f"no unit of its {MANIFEST} names it" if manifest is not None else f"the folder has no {MANIFEST}"
@@ -205,8 +197,7 @@ def check_owned(out: Path, manifest: dict | None) -> None:
 
 
 def remove_dataset(out: Path, manifest: dict | None) -> None:
-    """Remove from ``out`` the partitions and overlays of the units ``manifest`` lists, then the
-    manifest (nothing else: None removes nothing)."""
+    """Remove the partitions and overlays of the units ``manifest`` lists, then the manifest."""
     if manifest is None:
         return
     out = Path(out)
@@ -224,8 +215,7 @@ def remove_dataset(out: Path, manifest: dict | None) -> None:
 
 
 def _overlay_sets(folder: Path) -> list[Path]:
-    """The files of the output sets in a batch's overlay ``folder`` (each JSON manifest and the files it
-    lists); InputError for a JSON that is no manifest or a listed file changed since it was written."""
+    """The files of the output sets in an overlay ``folder``; InputError for one edited since it was written."""
     from candidefit.io.fileset import FileSet, listed_files
 
     files = []

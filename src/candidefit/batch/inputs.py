@@ -43,8 +43,7 @@ def _hash(path: str, size: int) -> str:
 
 
 def _file_record(path: str, known: dict | None) -> dict[str, Any] | None:
-    """``{size, mtime_ns, sha256}`` of ``path`` (the hash of ``known`` when size and time are
-    its own); None when it cannot be read or is no regular file (a FIFO is never opened)."""
+    """``{size, mtime_ns, sha256}`` of ``path`` (``known``'s hash if size and time match; None: unreadable)."""
     try:
         st = os.stat(path)
         if not stat.S_ISREG(st.st_mode):
@@ -58,9 +57,8 @@ def _file_record(path: str, known: dict | None) -> dict[str, Any] | None:
 
 def record_inputs(units: Iterable[WorkUnit], previous: dict | None = None,
                   folders: Iterable[str] = ()) -> dict[str, dict]:
-    """The record of each input of ``units``, ``{partition name: {"source", "files": {path: {size,
-    mtime_ns, sha256}}}}``, reusing ``previous``'s hashes of files whose size and time are
-    unchanged; a folder input lists its videos too."""
+    """The record of each input of ``units`` (``{slug: {"source", "files": {path: record}}}``), a
+    folder's listing its videos too; ``previous``'s hashes reused where size and time are unchanged."""
     from candidefit.batch.plan import input_slug
 
     previous = previous or {}

@@ -39,16 +39,14 @@ PHOTOS_PER_CHUNK = 8
 
 
 def input_slug(source: str) -> str:
-    """The partition name of an input: its file name (ASCII letters, digits, ``._-``; 60 at most)
-    and 8 hex digits of the SHA-1 of its absolute path (two inputs of one name differ)."""
+    """The partition name of an input: its file name (safe characters, 60 at most) and a hash of its path."""
     absolute = os.fsencode(os.path.abspath(source))
     name = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(source).name or "input")[:60].lstrip("._") or "input"
     return f"{name}-{hashlib.sha1(absolute).hexdigest()[:8]}"
 
 
 def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[str]]:
-    """The photos, the videos and the other files under ``folder`` (recursive, sorted, hidden ones
-    and the output folder ``out`` left out; candidefit's own ``NAME_overlay.png`` among the others)."""
+    """The photos, videos and other files under ``folder`` (sorted; hidden ones and ``out`` left out)."""
     from candidefit.photo.outputs import is_output_image
 
     photos: list[str] = []
@@ -118,9 +116,7 @@ def muct_person(name: str) -> str | None:
 
 
 def _muct_chunks(faces: Sequence, n: int, grouped: bool) -> list[tuple[list, tuple]]:
-    """The faces in chunks of ``n`` and, ``grouped``, each face's person (:func:`muct_person`):
-    a person's faces together in one chunk (in the order of their first face), a chunk filled with
-    whole persons to at least ``n`` faces."""
+    """The faces in chunks of ``n`` and, ``grouped``, each face's person (a person's faces in one chunk)."""
     if not grouped:
         return [(list(faces[k:k + n]), ()) for k in range(0, len(faces), n)]
     by_person: dict = {}
@@ -135,8 +131,7 @@ def _muct_chunks(faces: Sequence, n: int, grouped: bool) -> list[tuple[list, tup
 
 
 def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:
-    """A video's units: ranges of ``config.video_chunk`` frames of the ``n`` its container
-    declares, ``n // video_chunk`` of them (at least one), the last one to the end."""
+    """A video's units: ranges of ``config.video_chunk`` frames, the last one to the end."""
     slug, n, size = input_slug(source), frames_of(Path(source)), config.video_chunk
     count = max(1, n // size)
     return [VideoRange(slug, source, c, every=config.every, frames=n, start=c * size,
@@ -144,8 +139,7 @@ def _video_units(source: str, config: BatchConfig) -> list[WorkUnit]:
 
 
 def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
-    """``units`` with each video an earlier run planned as one :class:`VideoFile` (per
-    ``previous_units``, the manifest's) planned so again."""
+    """``units`` with each video an earlier run planned as one :class:`VideoFile` planned so again."""
     whole = {e.get("key") for e in previous_units if e.get("kind") == VideoFile.__name__}
     out: list[WorkUnit] = []
     for u in units:
@@ -157,8 +151,7 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 
 
 def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
-    """``units`` with each folder's photos chunked as ``previous_units`` (the manifest's) did, so that
-    no photo is fitted twice on resuming."""
+    """``units`` with each folder's photos chunked as ``previous_units`` did (no photo fitted twice)."""
     first = {e.get("key"): int(e.get("items") or 0) for e in previous_units if e.get("kind") == PhotoChunk.__name__}
     out: list[WorkUnit] = []
     for (photos, _), run in groupby(units, key=lambda u: (isinstance(u, PhotoChunk), u.input)):  # a folder's chunks
@@ -175,8 +168,7 @@ def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
 
 
 def _overlay_names(photos: list[str], warn: Callable[[str], None] | None) -> tuple[str, ...]:
-    """The overlay set names of a folder's photos, distinct as ``fit``'s (``img001``, ``img001-2`` for
-    ``cam1/img001.jpg``, ``cam2/img001.jpg``), each change said by ``warn`` (None: no overlays)."""
+    """The distinct overlay set names of a folder's photos (as ``fit``'s), each change said by ``warn``."""
     from candidefit.photo.outputs import output_names
 
     names = output_names([Path(p).stem for p in photos])
@@ -237,8 +229,7 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
 
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
-    """Every unit of ``inputs``, in input order, each partition once; ``warn`` receives the planning
-    problems no error row records. InputError when no input is given."""
+    """Every unit of ``inputs``, in input order, each partition once; InputError when no input is given."""
     sources = [os.fspath(p) for p in inputs]
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")

@@ -98,9 +98,7 @@ def _have(module: str) -> bool:
 
 @contextmanager
 def _cluster(scheduler: str | None, workers: int | None) -> Iterator[SimpleNamespace]:
-    """A Dask ``client`` (and its ``dashboard`` link, None without bokeh): connected to
-    ``scheduler``, or to a local ``cluster`` of ``workers`` processes (one thread each) that it
-    owns and closes."""
+    """A Dask client of ``scheduler``, or of a local cluster of ``workers`` processes that it closes."""
     from distributed import Client
 
     c = SimpleNamespace(client=None, cluster=None, dashboard=None)
@@ -152,8 +150,7 @@ def _silence_logs() -> list[tuple[logging.Logger, int]]:
 
 
 def _on_workers(client, function, seconds: float = 5.0) -> None:
-    """``client.run(function)`` on every worker, waiting at most ``seconds`` (a worker that does
-    not answer is not waited for; its errors are ignored)."""
+    """``client.run(function)`` on every worker, waiting at most ``seconds`` (errors ignored)."""
     import threading
 
     def call() -> None:
@@ -292,8 +289,7 @@ def _timed(summary: BatchSummary, t0: float) -> BatchSummary:
 
 
 def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: float) -> BatchSummary:
-    """The partial summary of a run interrupted by ``exc``: ``complete`` False, the signal, and what
-    the dataset holds (the partitions on disk; those written by this run)."""
+    """The partial summary of a run interrupted by ``exc``: what the dataset holds."""
     summary.complete = False
     summary.interrupted_by = signal_of(exc).name
     with suppress(Exception):  # a dataset not yet made or unreadable: the counts stay 0
@@ -304,9 +300,7 @@ def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: f
 
 
 def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) -> BatchConfig:
-    """``config`` with its options merged with ``fit_kwargs``, its values normalised and ``out``
-    set; InputError naming a count that is not a whole number >= 1, a ``min_score`` that is not a finite
-    number or a ``max_pixels`` below 0."""
+    """``config`` checked and normalised, its options merged with ``fit_kwargs`` and ``out`` set."""
     for name, value in (("workers", workers), ("every", config.every), ("chunk_size", config.chunk_size),
                         ("video_chunk", config.video_chunk)):
         if value is not None:
@@ -326,8 +320,7 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
 
 @dataclass(frozen=True)
 class _Job:
-    """What a run's steps share: the settings, the model, the dataset folder, the cluster asked
-    for, where the lines and the progress go."""
+    """What a run's steps share."""
 
     config: BatchConfig
     model: Any
@@ -342,8 +335,7 @@ class _Job:
 
 def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool,
                  summary: BatchSummary) -> None:
-    """The run on the locked dataset ``job.out``: check it, plan against what it holds, fit what
-    is missing; fills ``summary`` (not its times). ``folders``: the folder inputs (their records)."""
+    """The run on the locked dataset: check it, plan against what it holds, fit what is missing."""
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
@@ -376,9 +368,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
 
 
 def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bool]:
-    """Whether ``retry_failed`` refits every unit that reads an input file (so that a file changed
-    since leaves no stale row): its input planned into the manifest's units, each holding an error
-    row or not on disk yet."""
+    """Whether ``retry_failed`` refits every unit that reads an input file (no stale row left)."""
     def by_input(keys: Iterable[str]) -> dict[str, set[str]]:
         out: dict[str, set[str]] = {}
         for k in keys:
@@ -397,8 +387,7 @@ def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bo
 
 
 def _planned(inputs, config, warn) -> list:
-    """The units of ``inputs`` (:func:`candidefit.batch.plan.plan_units`), the planning's warnings
-    passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
+    """The units of ``inputs`` (warnings passed to ``warn``); InputError when none has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
     if not any(u.fits for u in units):

@@ -21,8 +21,7 @@ class _NotDask(Exception):
 
 
 def scheduler_error(address: str, why: str, exc: BaseException | None = None) -> InputError:
-    """``scheduler ADDRESS: WHY[: EXC]`` (``exc``'s message on one line; the CLI says ``--scheduler
-    ADDRESS: ...``: only the first word is the parameter's name)."""
+    """``scheduler ADDRESS: WHY[: EXC]`` as an InputError of the parameter ``scheduler``."""
     if exc is not None:
         why = f"{why}: {' '.join(str(exc).split()) or type(exc).__name__}"
     return InputError(f"scheduler {address}: {why}", param="scheduler")

@@ -28,8 +28,7 @@ TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converg
 
 
 def error_message(exc: BaseException) -> str:
-    """One line for a failed face or input: a candidefit error's message, else the type and message
-    (an unexpected exception, a bug: ``internal error (Type): message``)."""
+    """One line for a failed face or input (an unexpected exception: ``internal error (Type): ...``)."""
     text = str(exc) if isinstance(exc, CandidefitError) else f"internal error ({type(exc).__name__}): {exc}"
     return " ".join(text.split())
 
@@ -44,9 +43,7 @@ _RESULT_NAN = ("yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_f
 
 def face_row(model, base: dict[str, Any], result=None, box=None, score=None, timing=None,
              error: str | None = None) -> dict[str, Any]:
-    """One row: ``base`` (``chunk``, ``row``, ``source``, ``item``, ``line``, ``frame``, ``time_s``,
-    ``face``, ``n_detected``), the fit's pose, parameters and measures (NaN/None without a result),
-    the stage seconds and the error (:func:`face_rows` of one)."""
+    """One row: ``base``, the fit's columns (NaN/None without a result), the stage seconds, the error."""
     return face_rows(model, [base], [result], [box], [score], [timing], [error])[0]
 
 
@@ -77,8 +74,7 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
 
 
 def _result_values(result, model) -> dict[str, Any]:
-    """The pose, fit and standard-error columns of the track table (:func:`candidefit.photo.rows.result_columns`:
-    the head pose the fit estimated, read once, timed as ``t_pose_s``) and the batch's own measures."""
+    """The track table's pose, fit and standard-error columns and the batch's own measures."""
     from candidefit.photo.rows import result_columns, warning_codes
 
     t0 = time.perf_counter()
@@ -90,8 +86,7 @@ def _result_values(result, model) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class WorkUnit:
-    """One partition's worth of work: its ``input`` value (:func:`candidefit.batch.plan.input_slug`),
-    the ``source`` as given, its ``chunk`` number, and whether it ``fits`` anything."""
+    """One partition's worth of work: its ``input`` slug, the ``source`` as given, its ``chunk`` number."""
 
     fits: ClassVar[bool] = True
 
@@ -115,8 +110,7 @@ class WorkUnit:
 
     @property
     def planned_errors(self) -> tuple[str, ...]:
-        """The errors found while planning that this unit's rows record (each one line naming the
-        file; reported once, by the run's failure rows, not also as a warning)."""
+        """The planning's errors this unit's rows record (reported once, as failure rows)."""
         return ()
 
     def rows(self, state, config) -> list[dict[str, Any]]:
@@ -145,8 +139,7 @@ class FailedInput(WorkUnit):
 
 @dataclass(frozen=True)
 class SkippedRows(WorkUnit):
-    """The rows of a landmark table that give no face (:class:`candidefit.evaluation.muct_data.SkippedRow`):
-    one error row each (``line``, ``item`` = the name when there is one, the reason)."""
+    """The rows of a landmark table that give no face: one error row each."""
 
     fits: ClassVar[bool] = False
 
@@ -167,10 +160,8 @@ class SkippedRows(WorkUnit):
 
 @dataclass(frozen=True)
 class MuctChunk(WorkUnit):
-    """Consecutive faces of a MUCT-style landmark table (:mod:`candidefit.evaluation.muct_data`),
-    each fitted with the pairs of its available points (a per-face sub-scheme of ``muct68``);
-    with ``persons`` (one per face, None: alone) the faces of one person are fitted with one
-    shared shape (``Fitter.fit_person``), its name in their rows' ``person`` column."""
+    """Consecutive faces of a MUCT-style table, each fitted with its available points; ``persons``
+    (one per face, None: alone) fits one person's faces with one shared shape."""
 
     names: tuple[str, ...] = ()
     lines: tuple[int, ...] = ()
@@ -213,9 +204,7 @@ class MuctChunk(WorkUnit):
             return None, error_message(exc), time.perf_counter() - t
 
     def _fit_person(self, state, options, ks: list[int], person: str) -> list[tuple]:
-        """The faces ``ks`` of ``person`` fitted with one shared shape: per face ``(result, error,
-        seconds (the group's share), person, or None for a face left out of the shared shape)``;
-        when none can be fitted, each alone."""
+        """The faces ``ks`` fitted with one shared shape (per face ``(result, error, seconds, person)``)."""
         from candidefit.fit.person import PersonView
 
         t = time.perf_counter()
@@ -237,8 +226,7 @@ class MuctChunk(WorkUnit):
 
 def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, frame: int = 0,
                 time_s: float = math.nan, no_face_error: bool = True) -> list[dict[str, Any]]:
-    """The rows of one fitted image (:class:`candidefit.photo.pipeline.ImageFit`): one per face,
-    or one row without a face (``error`` "no face found" unless ``no_face_error`` is False)."""
+    """The rows of one fitted image: one per face, or one without a face."""
     model = state.model
     if not fit.faces:
         base = unit._base(k0, item=item, frame=frame, time_s=time_s, n_detected=fit.n_detected)
@@ -255,8 +243,7 @@ def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, f
 
 @dataclass(frozen=True)
 class PhotoChunk(WorkUnit):
-    """Photos (files of a folder, or one file), each detected and fitted (:func:`fit_image`); ``names``:
-    their overlay sets' names (distinct in the folder; none given: the file stems)."""
+    """Photos, each detected and fitted; ``names``: their overlay sets' names (default the stems)."""
 
     files: tuple[str, ...] = ()
     names: tuple[str, ...] = ()
@@ -293,8 +280,7 @@ class PhotoChunk(WorkUnit):
 
 @dataclass(frozen=True)
 class LandmarkFile(WorkUnit):
-    """One face's landmark file (``.pts``, ``.json``) with its photo (same stem beside it) or the
-    given image size; fitted with :func:`fit_image` (no detection)."""
+    """One face's landmark file with its photo beside it or the given image size."""
 
     image: str | None = None
     image_size: tuple[int, int] | None = None
@@ -320,9 +306,8 @@ class LandmarkFile(WorkUnit):
 
 @dataclass(frozen=True)
 class VideoFile(WorkUnit):
-    """Every ``every``-th frame of a video's frames ``start`` to ``stop`` (None: the end), each
-    detected and fitted on its own; a frame without a face is a row with ``face`` -1. As a unit of
-    its own it is the whole video (datasets made before videos were split)."""
+    """Every ``every``-th frame of a video's frames ``start`` to ``stop`` (None: the end); as a unit of
+    its own, the whole video (datasets made before videos were split)."""
 
     every: int = 1
     frames: int = 1
@@ -382,8 +367,7 @@ class VideoFile(WorkUnit):
 
 @dataclass(frozen=True)
 class VideoRange(VideoFile):
-    """A range of a video's frames, ``video_chunk`` long, so that a killed run resumes at the last
-    range not written."""
+    """A range of ``video_chunk`` frames of a video (a killed run resumes at the first not written)."""
 
 
 def frames_of(path: Path) -> int:

@@ -34,8 +34,7 @@ ADDED_SETTINGS: dict[str, Any] = {"video_chunk": 3000, "group": None}
 
 @dataclass(frozen=True)
 class DetectorSpec:
-    """How a worker makes its face detector (:func:`candidefit.photo.detectors.make_detector`):
-    ``dlib`` or ``mediapipe``, dlib's ``upsample`` (None: auto) and ``cnn``."""
+    """How a worker makes its face detector (:func:`candidefit.photo.detectors.make_detector`)."""
 
     name: str = "dlib"
     upsample: int | None = None
@@ -57,13 +56,9 @@ class DetectorSpec:
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """The settings of a batch that change its rows (their fingerprint guards a dataset): fit
-    ``options``, ``detector``, ``all_faces`` and ``min_score`` (:class:`FaceSearch`), every
-    ``every``-th video frame, ``image_size`` and ``scheme`` of landmark files, MUCT rows per unit
-    (``chunk_size``), video frames per unit (``video_chunk``), ``max_pixels``, ``group``
-    (``"subject"``: a MUCT table's faces of one subject fitted with one shared shape,
-    ``Fitter.fit_person``; their rows' ``person`` column names it); and, not in the
-    fingerprint, ``overlays`` (written under ``out/_overlays/``) and ``out``.
+    """The settings of a batch that change its rows (their fingerprint guards a dataset); ``group``
+    ``"subject"`` fits a MUCT table's faces of one subject with one shared shape; ``overlays`` and
+    ``out`` are not in the fingerprint.
 
     >>> BatchConfig(every=2).fingerprint() == BatchConfig().fingerprint()
     False
@@ -84,8 +79,7 @@ class BatchConfig:
     out: str = "."
 
     def fingerprint_fields(self) -> dict[str, Any]:
-        """The settings that shape the rows, as JSON values (those of :data:`ADDED_SETTINGS` only when
-        not at their default, so that older datasets keep their fingerprint)."""
+        """The settings that shape the rows, as JSON (:data:`ADDED_SETTINGS` only off their default)."""
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("overlays")
@@ -112,8 +106,7 @@ class WorkerState:
         self._muct: dict[tuple, Any] = {}
 
     def muct_fitter(self, available, options: FitOptions):
-        """The Fitter of the ``muct68`` pairs of the available points ``available`` (bool (68,)),
-        looked up once per set of points on this worker (not once per face)."""
+        """The Fitter of the ``muct68`` pairs of the points ``available``, made once per worker."""
         key = (available.tobytes(), options)
         fitter = self._muct.get(key)
         if fitter is None:
@@ -130,8 +123,7 @@ class WorkerState:
         return self._detectors[spec]
 
     def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str | None, path: str) -> None:
-        """The overlay, JSON and meshes of a photo in ``OUT/_overlays/INPUT/NAME*`` (``name`` None: the
-        photo's stem; :func:`candidefit.photo.outputs.write_outputs`)."""
+        """A photo's overlay, JSON and meshes in ``OUT/_overlays/INPUT/NAME*``."""
         from candidefit.photo.outputs import output_name, write_outputs
 
         write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=name or output_name(Path(path).stem)[0],
@@ -159,9 +151,7 @@ def columns(model) -> list[str]:
 
 
 def arrow_schema(model, grouped: bool = False):
-    """The Arrow schema of every partition (the same types whatever a partition holds); ``grouped``
-    (``BatchConfig.group``): :func:`columns` and ``person``, the person whose shared shape a row
-    holds (None: its own)."""
+    """The Arrow schema of every partition (``grouped``: with the ``person`` column)."""
     import pyarrow as pa
 
     types = {"chunk": pa.int32(), "row": pa.int32(), "source": pa.string(), "item": pa.string(),
@@ -173,9 +163,7 @@ def arrow_schema(model, grouped: bool = False):
 
 
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
-    """The task of one unit: its rows as a Parquet file's bytes, the fit's warnings in its metadata
-    (:func:`partition_warnings`); an exception escaping :meth:`WorkUnit.rows` becomes one error row.
-    ``model``: outside a Dask worker."""
+    """The task of one unit: its rows as Parquet bytes, the fit's warnings in their metadata."""
     import pyarrow as pa
 
     state = _state(model)
