@@ -69,28 +69,24 @@ def _methods(
     from candidefit.util.paths import shared_dir
 
     methods = [get_method(m_).name for m_ in method] if method else None
-    if eos_bench:
-        _check_eos(shared_dir() / "eos-sfm")
+    eos_dir = shared_dir() / "eos-sfm"
+    if eos_bench:  # refused before any timing without eos-py or the Surrey Face Model files
+        try:
+            import eos  # noqa: F401
+        except ImportError:
+            raise InputError("--eos needs eos-py, which is not installed: pip install 'candidefit[eos]'") from None
+        if not (eos_dir / "sfm_shape_3448.bin").is_file():
+            raise InputError("--eos: no Surrey Face Model here (sfm_shape_3448.bin)", eos_dir)
     m = load_model(model)
-    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=shared_dir() / "eos-sfm")
+    out = run_benchmark(m, faces, seed, methods, repeat, eos_dir=eos_dir)
     if eos_bench:
-        out["eos"] = run_eos_benchmark(m, shared_dir() / "eos-sfm", shared_dir() / "images")
+        out["eos"] = run_eos_benchmark(m, eos_dir, shared_dir() / "images")
     if json_out:
         print_json(out)
         return
     if out["eos_ms_median"] is None:
         warning_line("eos-py is not installed (or its model files are missing): no eos times")
     _print_bench(out)
-
-
-def _check_eos(eos_dir: Path) -> None:
-    """Refuse ``--eos``, before any timing, without eos-py or the Surrey Face Model files."""
-    try:
-        import eos  # noqa: F401
-    except ImportError:
-        raise InputError("--eos needs eos-py, which is not installed: pip install 'candidefit[eos]'") from None
-    if not (eos_dir / "sfm_shape_3448.bin").is_file():
-        raise InputError("--eos: no Surrey Face Model here (sfm_shape_3448.bin)", eos_dir)
 
 
 @bench.command("video", cls=HelpCommand)

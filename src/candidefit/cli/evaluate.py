@@ -120,21 +120,16 @@ def _run(label: str, run, write, output: Path | None, json_out: bool, summary, s
     bar(0, None)  # drawn from the start
     with bar:
         result = run(bar)
-    if output is not None:
-        written = write(result, output, _command_line())
+    if output is not None:  # the command as the report quotes it (None when not run as candidefit evaluate)
+        command = ("candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+                   if len(sys.argv) > 1 and sys.argv[1] == "evaluate" else None)
+        written = write(result, output, command)
         if not json_out:
             stderr_line(shown_path(f"wrote {len(written)} files to {output}"))
     if json_out:
         print_json(to_jsonable(summary(result)))
     else:
         show(result)
-
-
-def _command_line() -> str | None:
-    """The command as the reports quote it (``candidefit evaluate ARGS``; None when not run as it)."""
-    if len(sys.argv) > 1 and sys.argv[1] == "evaluate":
-        return "candidefit evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    return None
 
 
 def _variants(text: str | None):

@@ -60,18 +60,6 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-def _check_faces(source, faces) -> None:
-    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
-    input (:class:`FitError`, nothing written) if a face's result is not finite."""
-    for k, face in enumerate(faces):
-        for w in face.result.warnings:
-            warning_line(f"{source}: face {k}: {w}")
-    bad = [k for k, face in enumerate(faces) if not face.result.finite]
-    if bad:
-        raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
-                       "nothing written for this input")
-
-
 def _input_error(source, exc: Exception) -> str:
     """One line reporting ``exc`` against the input ``source``: ``SOURCE: message`` (an error naming
     a file, the input or its landmarks file, is kept as it is; an unexpected exception, a bug, is
@@ -306,7 +294,13 @@ class _PhotoJob(_Tally):
                 warning_line(w)
             if not res.faces:
                 raise InputError(flagged(f"no face found{res.no_face_reason() or self.no_face_hint}"), inputs[k])
-            _check_faces(sources[k], res.faces)
+            for j, face in enumerate(res.faces):  # its sanity-check warnings
+                for w in face.result.warnings:
+                    warning_line(f"{sources[k]}: face {j}: {w}")
+            bad = [j for j, face in enumerate(res.faces) if not face.result.finite]
+            if bad:
+                raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
+                               "nothing written for this input")
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
                 return res, versioned({**res.to_dict(), **extra})  # as NAME.json
@@ -462,24 +456,19 @@ class _TrackJob(_Tally):
         self.entries.append(entry)
 
     def _track(self, video: Path, name: str, entry: dict):
-        """:func:`candidefit.photo.tracking.track_video` of one video."""
-        from candidefit.photo.live import open_source
+        """:func:`candidefit.photo.tracking.track_video` of one video; live (``--source``, no
+        ``--json``) one line per frame instead of the bar."""
+        from candidefit.photo.live import open_source, pose_line
         from candidefit.photo.tracking import track_video
 
+        names = self.model.animation_unit_names
+        live = self.source is not None and not self.json_out
         with ProgressBar("tracking", "frames", decimals=2) as bar:
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=dict(entry)),  # video, notes
-                               progress=bar if self.progress else None, on_frame=self._on_frame(),
-                               frames=None if self.source is None else open_source(self.source))
-
-    def _on_frame(self) -> Callable[[int, object], None] | None:
-        """The per-frame callback live (``--source``, no ``--json``): one line per frame instead of the bar."""
-        from candidefit.photo.live import pose_line
-
-        names = self.model.animation_unit_names
-        if self.source is None or self.json_out:
-            return None
-        return lambda index, face: stdout_line(pose_line(index, face, names))
+                               progress=bar if self.progress else None,
+                               on_frame=(lambda index, face: stdout_line(pose_line(index, face, names))) if live
+                               else None, frames=None if self.source is None else open_source(self.source))
 
     @staticmethod
     def _check(video: Path, res) -> None:
@@ -563,7 +552,16 @@ def demo(
     if json_out:
         _print_json({"output": str(output), **job.used, "images": job.entries})
     elif job.fitted:  # no table when no photo was fitted (each one's error line says why)
-        _demo_table(job.fitted, f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}")
+        from candidefit.photo.live import ypr_text
+
+        rows = []
+        for path, res in job.fitted:
+            r = res.faces[0].result
+            rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(r, " / "),
+                         f"{r.diagnostics.reprojection_rmse_px:.2f}", str(r.diagnostics.e_flip),
+                         f"{res.timing['total']:.2f}"])
+        console().print(table(f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}",
+                              ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))
         stdout_line(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
     job.finish(False, "images")
 
@@ -581,15 +579,3 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
     if not names:
         raise InputError(f"{given}: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     return folder, names
-
-
-def _demo_table(fitted: list, title: str) -> None:
-    """``demo``'s table of the fitted photos on stdout."""
-    from candidefit.photo.live import ypr_text
-
-    rows = []
-    for path, res in fitted:
-        d = res.faces[0].result.diagnostics
-        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(res.faces[0].result, " / "),
-                     f"{d.reprojection_rmse_px:.2f}", str(d.e_flip), f"{res.timing['total']:.2f}"])
-    console().print(table(title, ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))
