@@ -141,8 +141,7 @@ def subsets(
 
 
 def _tied(m, scheme) -> dict[str, list[str]]:
-    """The animation units the fit ties into a named unit (:func:`candidefit.fit.ties.unit_ties`):
-    named id → the tied ids."""
+    """The animation units the fit ties into a named unit: named id → the tied ids."""
     from candidefit.fit.ties import unit_ties
 
     ids = m.animation_unit_ids
@@ -193,8 +192,7 @@ def model_install(
 
 
 def _check_replaced(file: Path, force: bool) -> None:
-    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint (an
-    unreadable one too) with ``file``."""
+    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint."""
     from candidefit.model.lookup import load_model, user_model_path
 
     dest = user_model_path()
@@ -222,8 +220,7 @@ def model_path(model: Path | None = ModelPathOpt):
 
 
 def _one_blas_thread() -> None:
-    """One BLAS thread: fits work on matrices of a few hundred entries (OpenBLAS's threads: 3x
-    slower on 2 cores); worker processes give the parallelism."""
+    """One BLAS thread (OpenBLAS's threads: 3x slower on 2 cores for these small matrices)."""
     with suppress(Exception):  # a speed setting, never a reason to fail
         from threadpoolctl import threadpool_limits
 
@@ -251,8 +248,7 @@ def main(argv: list[str] | None = None) -> int:
 
 @contextmanager
 def _sigint_noted() -> Iterator[Callable[[], bool]]:
-    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``): an interrupt
-    that surfaces as another exception (an interrupted import) is reported as one."""
+    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``)."""
     noted: list[int] = []
 
     def on_sigint(signum, frame):
@@ -274,8 +270,7 @@ def _sigint_noted() -> Iterator[Callable[[], bool]]:
 
 
 def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
-    """The Typer app, with every error it raises turned into one line and an exit status (and,
-    for a command given ``--json`` that printed nothing, the JSON object ``{"error": MESSAGE}``)."""
+    """The Typer app, every error it raises one line and an exit status (``--json``: also ``{"error": ...}``)."""
     args, printed = list(sys.argv[1:] if argv is None else argv), json_printed()
 
     def failed(message: str, status: int) -> int:
@@ -310,8 +305,7 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
 
 
 def _usage_error(exc: Any, argv: list[str]) -> str | None:
-    """The error message of a usage error (a group without a command: its help on stdout, then
-    the line ``candidefit: error: missing command ...``, and None)."""
+    """The message of a usage error (None: a group without a command, its help printed)."""
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or " ".join(_command(argv)[1])
     message = exc.format_message().strip()
@@ -330,8 +324,7 @@ def _usage_error(exc: Any, argv: list[str]) -> str | None:
 
 
 def _command(argv: list[str]) -> tuple[Any, list[str]]:
-    """The (sub)command that ``argv`` names, and ``candidefit`` and the names of its path (for
-    the help hint)."""
+    """The (sub)command that ``argv`` names and its path's names."""
     group, path = typer.main.get_command(app), ["candidefit"]
     for token in argv:
         sub = getattr(group, "commands", {}).get(token)

@@ -41,8 +41,7 @@ __all__ = ["batch"]
 
 
 def _rate(faces_per_s: float) -> str:
-    """The fitting rate as the summary line says it: ``12.3 faces/s``, or ``21.9 s/face`` below one
-    face a second (where faces/s would round to 0.0)."""
+    """``12.3 faces/s``, or ``21.9 s/face`` below one face a second."""
     if 0 < faces_per_s < 1:
         return f"{1 / faces_per_s:.1f} s/face"
     return f"{faces_per_s:.1f} faces/s"
@@ -108,8 +107,7 @@ def batch(
 
 
 def _report(s, json_out: bool) -> None:
-    """The failures of a run (one line each, at most those the summary lists), then its summary
-    (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
+    """The failures of a run (one line each), then its summary; exit 1 when some failed, 2 when all."""
     for line in s.failed:
         error_line(flagged(line))  # the rows keep the library's words
     if s.failures > len(s.failed):

@@ -52,8 +52,7 @@ ALIASES = {"path": "model", "out": "output", "detector": "detector_name"}
 
 
 def env_shared(folder: str):
-    """``$CANDIDEFIT_SHARED/FOLDER`` when that variable is set (the data folder ``demo`` and
-    ``evaluate real`` read by default), else None; InputError when it names no folder."""
+    """``$CANDIDEFIT_SHARED/FOLDER`` when that variable is set, else None (InputError: no such folder)."""
     import os
     from pathlib import Path
 
@@ -67,10 +66,8 @@ def env_shared(folder: str):
 
 @functools.lru_cache(maxsize=1)
 def flag_names() -> dict[str, str]:
-    """The flag of each parameter of every command, read from the commands' own declarations
-    (its longest name: ``lambda_t`` → ``--lambda``; an argument only where no option has the
-    name: its metavar), and of the library arguments of :data:`ALIASES`: how :func:`cli_message`
-    names the argument of an error."""
+    """The flag of each parameter of every command (its longest name; an argument: its metavar), and of
+    the library arguments of :data:`ALIASES`."""
     from candidefit.cli.app import app
 
     options: dict[str, str] = {}
@@ -120,8 +117,7 @@ def flagged(message: str) -> str:
 
 
 def print_json(obj) -> None:
-    """Write ``obj`` as exactly one JSON object on stdout (NaN and inf refused), with SIGINT and
-    SIGTERM held back while it is written: stdout gets all of it or none."""
+    """Write ``obj`` as exactly one JSON object on stdout (NaN refused), SIGINT and SIGTERM held back."""
     from candidefit.util.signals import signals_deferred
 
     text = json.dumps(obj, indent=2, allow_nan=False) + "\n"  # ASCII (ensure_ascii)
@@ -140,8 +136,7 @@ def json_printed() -> int:
 
 
 def _write_all(text: str) -> None:
-    """Write all of ``text`` to stdout and flush (a write that a signal interrupts returns the
-    bytes taken, which the text layer ignores: the rest go in a loop)."""
+    """Write all of ``text`` to stdout and flush (a write a signal interrupts is continued)."""
     buffer = getattr(sys.stdout, "buffer", None)
     if buffer is None:  # a text-only stream (a test's capture)
         sys.stdout.write(text)
@@ -203,8 +198,7 @@ def warning_line(message: str) -> None:
 
 
 def note_cold_kernels() -> None:
-    """One stderr line saying that the first fit compiles the fitting kernels, when numba's cache
-    lacks them."""
+    """One stderr line when numba's cache lacks the fitting kernels (the first fit compiles them)."""
     from candidefit.fit.kernels import cache_is_cold
 
     if cache_is_cold():
@@ -215,9 +209,7 @@ def note_cold_kernels() -> None:
 
 
 def interruptible(tail: str = "the input in progress was not written"):
-    """Decorator: run the command with SIGINT and SIGTERM raising
-    :class:`candidefit.util.signals.Interrupted`; an interruption is one line
-    (``candidefit: interrupted (SIGTERM): ..., TAIL``) and exit status ``128 + signal``."""
+    """Decorator: SIGINT and SIGTERM end the command with one line (``..., TAIL``) and ``128 + signal``."""
     import signal
 
     from candidefit.util.signals import signal_of, signals_raise
@@ -245,8 +237,7 @@ def interruptible(tail: str = "the input in progress was not written"):
 
 
 def output_kept_only_if_written(command):
-    """Decorator of a command with an ``output`` folder: a folder it created stays only if
-    something was written into it."""
+    """Decorator: a folder ``output`` the command created stays only if something was written."""
     @functools.wraps(command)
     def run(*args, **kwargs):
         with output_folder(kwargs.get("output")):
@@ -264,8 +255,7 @@ def console():
 
 
 def table(title: str, headers: list, rows: list, caption: str | None = None):
-    """A rich table: the first column left-aligned (file names escaped: :func:`printable`), the
-    numbers right-aligned."""
+    """A rich table: the first column left-aligned (file names escaped), the numbers right-aligned."""
     from rich.table import Table
 
     t = Table(title=printable(title), caption=caption)
@@ -384,8 +374,7 @@ class ProgressBar:
 
 
 def _plain_help(param, ctx) -> None:
-    """One parameter's ``--help`` entry plain (``FLOAT``, ``INT INT``, not Typer's ``<float>``,
-    ``<int,int>``) and :data:`SCHEMES` filled in."""
+    """One parameter's ``--help`` entry plain (``FLOAT``, not Typer's ``<float>``), :data:`SCHEMES` filled."""
     if param.help and SCHEMES in param.help:
         from candidefit.fit.schemes import SCHEME_NAMES
 
@@ -434,8 +423,7 @@ def refuse_old_spelling(old: str, new: str) -> NoReturn:
 
 
 def old_spelling_group(old_spelling):
-    """A :class:`HelpGroup` that refuses the old spelling of its commands before they are parsed:
-    ``old_spelling(args, command_names)`` returns the ``(old, new)`` spellings to name, or None."""
+    """A :class:`HelpGroup` refusing the old spellings ``old_spelling(args, names)`` finds."""
 
     class OldSpellingGroup(HelpGroup):
         def parse_args(self, ctx, args):  # noqa: D102 - Click's API

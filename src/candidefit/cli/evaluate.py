@@ -68,8 +68,7 @@ NoSweepsOpt = typer.Option(False, "--no-sweeps", help="Skip the λ_t, λ_c and n
 
 
 def _data_set(name: str):
-    """Decorator of the subcommand of a data set: registered, interruptible, its ``-o`` folder kept
-    only if written."""
+    """Decorator of a data set's subcommand: registered, interruptible, its ``-o`` kept only if written."""
     def decorate(command):
         return evaluate.command(name, cls=HelpCommand)(
             interruptible("the evaluation was not finished")(output_kept_only_if_written(command)))
@@ -79,8 +78,7 @@ def _data_set(name: str):
 
 @contextmanager
 def _default_named(param: str, source: str | None):
-    """An InputError about ``param`` names ``source`` (where its folder came from: the user did not
-    give its flag) instead of the flag; None: the flag was given."""
+    """An InputError about ``param`` names ``source`` (where its default came from) instead of its flag."""
     try:
         yield
     except InputError as exc:
@@ -91,8 +89,7 @@ def _default_named(param: str, source: str | None):
 
 def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True,
              manifest: tuple[str, str] = ("results.json", "report.md")):
-    """Before the run: refuse an ``-o`` that cannot take the report (a file, an unwritable folder, no
-    matplotlib when it has ``plots``), load the model, cap ``--jobs`` to the usable CPUs."""
+    """Before the run: refuse an ``-o`` that cannot take the report, load the model, cap ``--jobs``."""
     from importlib.util import find_spec
 
     from candidefit.evaluation.report import check_run_folder
@@ -109,9 +106,8 @@ def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool
 
 
 def _run(label: str, run, write, output: Path | None, json_out: bool, summary, show) -> None:
-    """The run of every data set: ``run(bar)`` under a progress bar,
-    ``write(result, output, command)`` with ``-o`` (one ``wrote N files`` line), then ``show(result)``,
-    or with ``--json`` the one JSON object ``summary(result)``."""
+    """``run(bar)`` under a progress bar, ``write(result, output, command)`` with ``-o``, then ``show(result)``
+    or with ``--json`` ``summary(result)``."""
     from candidefit.util.jsonable import to_jsonable
     from candidefit.util.paths import shown_path
 
@@ -144,8 +140,7 @@ def _variants(text: str | None):
 
 
 def _evaluation(output: Path | None, json_out: bool, model: Path | None, **config) -> None:
-    """Run :func:`candidefit.evaluation.protocol.run_evaluation` of the configuration ``config``
-    (checked first): its tables (or the JSON object), its report with ``-o``."""
+    """Run :func:`candidefit.evaluation.protocol.run_evaluation` of ``config`` (checked first)."""
     from candidefit.evaluation.protocol import EvaluationConfig, run_evaluation
     from candidefit.evaluation.report import write_report
 
@@ -285,8 +280,7 @@ def _print_aflw(summary: dict) -> None:
 
 
 def _print_summary(s: dict) -> None:
-    """The tables of an evaluation's summary: MUCT's, else one per group of faces with DLT-S-lambda
-    against A6-WP; then the fits failed and the time."""
+    """The tables of an evaluation's summary, the fits failed and the time."""
     from candidefit.evaluation.report import main_table, muct_tables
 
     con = console()
@@ -315,8 +309,7 @@ def _print_summary(s: dict) -> None:
 
 
 def _compare_detectors(images: Path, model, detector: str, json_out: bool) -> None:
-    """``evaluate real --detector mediapipe``: the photos through dlib and ``detector``
-    (:func:`candidefit.evaluation.detectors.compare_detectors`), as a table or one JSON object."""
+    """``evaluate real --detector mediapipe``: the photos through dlib and ``detector``."""
     from candidefit.evaluation.detectors import compare_detectors
     from candidefit.photo.detectors import detector_scheme
     from candidefit.util.jsonable import to_jsonable

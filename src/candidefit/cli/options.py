@@ -115,8 +115,7 @@ class Detection:
 
 
 def given_flags(group: Fitting | Detection, names: tuple[str, ...] | None = None) -> list[str]:
-    """The flags of the fields ``names`` (default: all) of ``group`` whose values are not their
-    defaults: the options given."""
+    """The flags of the fields ``names`` (default: all) of ``group`` not at their defaults."""
     flags = flag_names()
     return [flags[f.name] for f in fields(group)
             if (names is None or f.name in names) and getattr(group, f.name) != f.default]
@@ -128,7 +127,7 @@ def _listed(flags: list[str]) -> str:
 
 
 def ignored(flags: list[str], why: str) -> None:
-    """One warning line ``FLAGS ignored: WHY`` when ``flags`` is not empty."""
+    """One warning line naming the detection options given (and ``also``), which nothing uses: ``why``."""
     if flags:
         warning_line(f"{_listed(flags)} {'is' if len(flags) == 1 else 'are'} ignored: {why}")
 
@@ -184,8 +183,7 @@ LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, i
 
 
 def check_scheme(scheme: str, model):
-    """The scheme of ``--scheme``, checked before any work, also where it is not used (detection,
-    tables): a bad one is an InputError naming the flag."""
+    """The scheme of ``--scheme``, checked before any work (a bad one: an InputError naming the flag)."""
     from candidefit.fit.schemes import get_scheme
 
     try:
@@ -207,8 +205,7 @@ def max_pixels_limit(value: int | None) -> int:
 
 
 def check_gltf(gltf: bool) -> None:
-    """Refuse ``--gltf``, before any work, when pygltflib is not installed: one line naming the flag
-    and the extra (:mod:`candidefit.io.gltf`'s own import and hint)."""
+    """Refuse ``--gltf``, before any work, when pygltflib is not installed."""
     from candidefit.io import gltf as glb
 
     if gltf:
@@ -219,8 +216,7 @@ def check_gltf(gltf: bool) -> None:
 
 
 def check_image_size(image_size: tuple[int, int] | None) -> None:
-    """Refuse an ``--image-size`` that is not two whole numbers in range, once, before any input
-    is read, in one wording whatever the bad value (the library's, with the flag)."""
+    """Refuse an ``--image-size`` that is not two whole numbers in range, before any input is read."""
     from candidefit.fit.options import COORDINATE_MAX_PX
 
     if image_size is not None and not all(1 <= v <= COORDINATE_MAX_PX for v in image_size):

@@ -97,8 +97,7 @@ def parse_identity(value: str | None, settle_frames: int, share_shape: bool, mod
 
 
 def _shape_file(path: Path, model):
-    """The shape saved by ``candidefit fit`` (``NAME.json`` of one face, or the ``same_person``
-    shape), in model order."""
+    """The shape saved by ``candidefit fit`` (one face's ``NAME.json`` or ``same_person``), in model order."""
     import json
 
     import numpy as np
@@ -141,8 +140,7 @@ def _shape_file(path: Path, model):
 
 
 def _warn_extreme(shape, model, path: Path) -> None:
-    """One warning line naming the units of an imposed ``shape`` beyond their plausible range (as a
-    fit's ``extreme_units``): every frame is then fitted with that face."""
+    """One warning line naming the units of an imposed ``shape`` beyond their plausible range."""
     from candidefit.fit.checks import SHAPE_UNIT_MAX
 
     bad = [f"{model.shape_unit_ids[i]} = {shape[i]:+.2f}" for i in range(len(shape)) if abs(shape[i]) > SHAPE_UNIT_MAX]
@@ -152,8 +150,7 @@ def _warn_extreme(shape, model, path: Path) -> None:
 
 
 def _check_model(d: dict, shape, model, path: Path) -> None:
-    """Refuse a fit JSON ``d`` of another model, as ``view`` does (:func:`check_same_model`): a face's
-    ``model_fingerprint`` that is not the model's, or a ``shape`` by unit names that are not the model's."""
+    """Refuse a fit JSON ``d`` of another model (its fingerprint or its shape's unit names)."""
     from candidefit.fit.result import check_same_model
 
     entries = d["images"] if isinstance(d.get("images"), list) else [d]
@@ -164,8 +161,7 @@ def _check_model(d: dict, shape, model, path: Path) -> None:
 
 
 def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:
-    """``fit --same-person``: the shared shape of ``photos`` into ``job``'s JSON and held in
-    ``fit_kw`` for every photo's own fit (:func:`shared_shape`)."""
+    """``fit --same-person``: the shared shape into ``job``'s JSON and held in ``fit_kw``."""
     import numpy as np
 
     from candidefit.photo.pipeline import FrameStart

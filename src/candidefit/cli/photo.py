@@ -75,8 +75,7 @@ def _input_error(source, exc: Exception) -> str:
 
 
 def _not_a_photo_hint(source) -> str:
-    """What to do with an IMAGE argument that is a folder, one of candidefit's results or a landmark
-    file (else nothing)."""
+    """What to do with an IMAGE argument that is a folder, a candidefit result or a landmark file."""
     path = Path(source)
     if path.is_dir():
         return f" (a folder of photos: candidefit batch {source} fits every photo in it)"
@@ -104,16 +103,14 @@ class _Tally:
         self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
-        """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
-        ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
+        """Print the one JSON object with ``json_out``; exit 1 when some inputs failed, 2 when all did."""
         if json_out:
             _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries, **self.extra})
         if self.n_failed:
             raise typer.Exit(1 if self.n_ok else 2)
 
     def finish_interrupted(self, json_out: bool, key: str, n_inputs: int, exc: KeyboardInterrupt) -> None:
-        """With ``json_out``, the one JSON object of a run interrupted by ``exc``: the entry of one
-        input, else ``{KEY: [entries so far], "complete": false, "interrupted_by": SIGNAL}``."""
+        """With ``json_out``, the one JSON object of a run interrupted by ``exc``."""
         if not json_out:
             return
         if n_inputs == 1 and self.entries:
@@ -123,8 +120,7 @@ class _Tally:
 
 
 def _face_line(k: int, face) -> str:
-    """The text summary of one face; without a head pose it says so instead of printing angles
-    (the reason is the face's ``no_head_pose`` warning line)."""
+    """The text summary of one face (without a head pose: it says so)."""
     r = face.result
     if r.pose is not None:
         p = r.pose.to_dict()
@@ -202,8 +198,8 @@ def fit(
 
 def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple[int, int] | None,
                 landmarks: Path | None) -> list[Path]:
-    """The photos of ``fit`` (IMAGE arguments, or ``--image``), with the refusal of every
-    combination of IMAGE, ``--image``, ``--image-size`` and ``--landmarks`` that does not fit."""
+    """The photos of ``fit``, every combination of IMAGE, ``--image``, ``--image-size`` and
+    ``--landmarks`` that does not fit refused."""
     photos = list(images or [])
     if image is not None:
         if photos:
@@ -228,9 +224,7 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
 
 def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool,
                   max_pixels: bool) -> None:
-    """One warning line for the options ``fit`` does not use: those of detection with
-    ``--landmarks`` (and ``max_pixels``: ``--max-pixels`` given with ``--image-size``, no photo
-    read), ``--scheme`` without (the detector's points have its scheme)."""
+    """One warning line for the options ``fit`` does not use (detection's with ``--landmarks``, ...)."""
     from candidefit.cli.options import ignored
 
     if landmarks is not None:
@@ -243,9 +237,7 @@ def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all
 
 
 def _fit_output_dir(output: Path | None, detect: bool, needs: str | None) -> Path | None:
-    """The folder ``fit`` writes into, checked (an unwritable folder: one line, nothing done, exit
-    2): ``-o``, else the current folder for detected photos, else none (``--landmarks``: nothing
-    written; refused with the flag ``needs`` that writes files)."""
+    """The folder ``fit`` writes into, checked (None: ``--landmarks`` without ``-o``)."""
     from candidefit.photo.outputs import check_output_dir
 
     out_dir = output if output is not None else (Path(".") if detect else None)
@@ -258,8 +250,7 @@ def _fit_output_dir(output: Path | None, detect: bool, needs: str | None) -> Pat
 
 
 class _PhotoJob(_Tally):
-    """``fit``'s and ``demo``'s work on photos (:func:`candidefit.photo.each.fit_each`): each one
-    fitted, checked, written and reported, or its error reported on one line."""
+    """``fit``'s and ``demo``'s work on photos: each fitted, checked, written and reported."""
 
     def __init__(self, detection: Detection, detect: bool, out_dir: Path | None, text: bool, **write_kw) -> None:
         super().__init__()
@@ -270,8 +261,7 @@ class _PhotoJob(_Tally):
         self.fitted: list = []  # (source, ImageFit) of each photo done
 
     def check_outputs(self, inputs: list, sources: list, landmarks: Path | None = None) -> None:
-        """Before any photo is fitted: refuse outputs that would replace an input or a file candidefit
-        did not write (:func:`candidefit.photo.outputs.photo_set`)."""
+        """Refuse outputs that would replace an input or a file candidefit did not write."""
         from candidefit.photo.outputs import output_names, photo_set
 
         given = {**{f"inputs[{k}]": p for k, p in enumerate(inputs)}, "landmarks": landmarks}  # every photo's
@@ -408,8 +398,7 @@ def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
 
 
 class _TrackJob(_Tally):
-    """``track``'s work on one video after another (a fresh tracker for each): track it, report
-    its warnings and files, or its error on one line, and go on."""
+    """``track``'s work on one video after another (a fresh tracker for each)."""
 
     def __init__(self, new_detector: Callable[[], object], source: str | None, json_out: bool, *,
                  model, options, track, output: Path, progress: bool) -> None:
@@ -472,8 +461,7 @@ class _TrackJob(_Tally):
 
     @staticmethod
     def _check(video: Path, res) -> None:
-        """The warning lines of a tracked video (the frames' sanity checks counted by code; of an
-        interrupted one, what it kept)."""
+        """The warning lines of a tracked video (or of what an interrupted one kept)."""
         from candidefit.photo.rows import frame_warnings
 
         by_code = frame_warnings(res.rows)
@@ -489,8 +477,7 @@ class _TrackJob(_Tally):
 
 
 def _track_entry(res) -> dict:
-    """A tracked video's summary as its manifest ``NAME_track.json`` has it: the files under
-    ``outputs`` (with ``files``, the listing, when the manifest was written)."""
+    """A tracked video's summary with the files of its manifest ``NAME_track.json``."""
     d = res.summary()
     files = d["outputs"]
     if files.get("json"):
@@ -567,8 +554,7 @@ def demo(
 
 
 def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
-    """The folder of ``demo``'s photos (``--images``, else :func:`find_demo_images`) and the
-    names of those of :data:`DEMO_IMAGES` in it (none: an error naming the folder)."""
+    """The folder of ``demo``'s photos and the names of those of :data:`DEMO_IMAGES` in it."""
     folder = images_dir if images_dir is not None else find_demo_images()
     given = "--images" if images_dir is not None else "CANDIDEFIT_SHARED"
     if not folder.exists():

@@ -54,8 +54,7 @@ def view(
 
 
 def _serve(server, out: Path) -> None:
-    """Serve until Ctrl-C (or SIGTERM), saying where on stdout and how to stop on stderr; then exit
-    with 128 + the signal's number (130, 143), as every command that is interrupted."""
+    """Serve until Ctrl-C or SIGTERM; then exit with 128 + the signal's number."""
     from candidefit.util.signals import signal_of, signals_raise
 
     typer.echo(server.url)
