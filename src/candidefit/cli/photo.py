@@ -95,19 +95,19 @@ OpenFaceOpt = typer.Option(False, "--openface", help="Also write OpenFace 2.0's 
 
 
 class _Tally:
-    """The entries of a command's inputs (one JSON object each) and how many succeeded and failed."""
+    """The entries of a command's inputs (one JSON object each; a failed one has its ``error``)."""
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
         self.extra: dict = {}  # more keys of the JSON object and of each input's (fit --same-person)
-        self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
         """Print the one JSON object with ``json_out``; exit 1 when some inputs failed, 2 when all did."""
         if json_out:
             _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries, **self.extra})
-        if self.n_failed:
-            raise typer.Exit(1 if self.n_ok else 2)
+        failed = sum("error" in e for e in self.entries)
+        if failed:
+            raise typer.Exit(1 if failed < len(self.entries) else 2)
 
     def finish_interrupted(self, json_out: bool, key: str, n_inputs: int, exc: KeyboardInterrupt) -> None:
         """With ``json_out``, the one JSON object of a run interrupted by ``exc``."""
@@ -301,14 +301,12 @@ class _PhotoJob(_Tally):
         fits = fit_each(inputs, self.detector, done, model=self.write_kw["model"], **fit_kw)
         for k, (path, outcome) in enumerate(fits):
             if isinstance(outcome, Exception):
-                self.n_failed += 1
                 hint = _not_a_photo_hint(sources[k]) if self.detector is not None else ""  # not --landmarks
                 error_line(_input_error(sources[k], outcome) + hint)
                 self.entries.append({"image": None if path is None else stored_path(path), "faces": [], **self.used,
                                      **notes[k], "error": str(outcome)})
                 continue
             res, entry = outcome
-            self.n_ok += 1
             self.entries.append(entry)
             self.fitted.append((sources[k], res))
             if self.text:
@@ -417,32 +415,27 @@ class _TrackJob(_Tally):
                 entry["notes"] = [note]
             if self.entries:  # a fresh tracker for every video
                 self.detector = self.new_detector()
-            try:
-                res = self._track(video, name, entry)
-            except KeyboardInterrupt as exc:  # its frames done were kept: say so, then stop
-                kept = getattr(exc, "partial", None)
-                if kept is not None:
-                    entry.update(_track_entry(kept))
-                    self._check(video, kept)
-                raise
+            res = self._track(video, name, entry)
             entry.update(_track_entry(res))
             self._check(video, res)
-            self.n_ok += 1
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
                                                 if res.files.get(k)), res.files["json"]]
                 stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote " + ", ".join(files))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
-            self.n_failed += 1
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
             error_line(cli_message(exc) if live else _input_error(video, exc))
             entry["error"] = str(exc)
         except KeyboardInterrupt as exc:  # the entry says so (the partial summary when the frames were kept)
+            kept = getattr(exc, "partial", None)
+            if kept is not None:  # its frames done were kept: say so, then stop
+                entry.update(_track_entry(kept))
+                self._check(video, kept)
             entry.setdefault("complete", False)
             entry.setdefault("interrupted_by", signal_of(exc).name)
-            self.entries.append(entry)
             raise
-        self.entries.append(entry)
+        finally:
+            self.entries.append(entry)
 
     def _track(self, video: Path, name: str, entry: dict):
         """:func:`candidefit.photo.tracking.track_video` of one video; live (``--source``, no
