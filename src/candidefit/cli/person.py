@@ -102,6 +102,7 @@ def _shape_file(path: Path, model):
 
     import numpy as np
 
+    from candidefit.fit.checks import SHAPE_UNIT_MAX
     from candidefit.util.files import read_regular_file
 
     try:
@@ -112,18 +113,20 @@ def _shape_file(path: Path, model):
         raise InputError("--identity: not a JSON shape file (a candidefit fit's NAME.json): not text", path) from None
     except (OSError, ValueError) as exc:  # not JSON
         raise InputError(f"--identity: not a JSON shape file (a candidefit fit's NAME.json): {exc}", path) from None
-    shape = (d.get("same_person") or {}).get("shape") if isinstance(d, dict) else None
-    if shape is None and isinstance(d, dict) and isinstance(d.get("images"), list):
+    missing = InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)", path)
+    if not isinstance(d, dict):
+        raise missing
+    shape = (d.get("same_person") or {}).get("shape")
+    if shape is None and isinstance(d.get("images"), list):
         raise InputError(f"--identity: it holds the results of {len(d['images'])} photos; give one photo's "
                          "NAME.json (fit -o writes one per photo)", path)
-    if shape is None and isinstance(d, dict):
+    if shape is None:
         faces = d.get("faces") or [d]
         if isinstance(faces, list) and len(faces) > 1:
             raise InputError(f"--identity: it holds {len(faces)} faces; give a one-face fit JSON (fit without "
                              "--all-faces)", path)
         shape = faces[0].get("shape") if isinstance(faces[0], dict) else None
-    if isinstance(d, dict):
-        _check_model(d, shape, model, path)
+    _check_model(d, shape, model, path)
     if isinstance(shape, dict):
         shape = [shape.get(n) for n in model.shape_unit_names]
         null = [n for n, v in zip(model.shape_unit_names, shape, strict=True) if v is None]
@@ -134,19 +137,13 @@ def _shape_file(path: Path, model):
     except (TypeError, ValueError):
         values = np.zeros(0)
     if values.shape != (model.n_shape_units,) or not np.all(np.isfinite(values)):
-        raise InputError(f"--identity: no {model.n_shape_units} shape parameters in it (a candidefit fit JSON)", path)
-    _warn_extreme(values, model, path)
-    return values
-
-
-def _warn_extreme(shape, model, path: Path) -> None:
-    """One warning line naming the units of an imposed ``shape`` beyond their plausible range."""
-    from candidefit.fit.checks import SHAPE_UNIT_MAX
-
-    bad = [f"{model.shape_unit_ids[i]} = {shape[i]:+.2f}" for i in range(len(shape)) if abs(shape[i]) > SHAPE_UNIT_MAX]
+        raise missing
+    # units beyond their plausible range (as a fit's extreme_units): every frame is fitted with that face
+    bad = [f"{model.shape_unit_ids[i]} = {v:+.2f}" for i, v in enumerate(values) if abs(v) > SHAPE_UNIT_MAX]
     if bad:
         warning_line(f"{path}: --identity: {', '.join(bad)} beyond the plausible |shape| <= {SHAPE_UNIT_MAX:g}; every "
                      "frame is fitted with this shape")
+    return values
 
 
 def _check_model(d: dict, shape, model, path: Path) -> None:
