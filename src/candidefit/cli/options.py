@@ -97,11 +97,6 @@ class Detection:
         return make_detector(self.detector_name, tracking=tracking, upsample=self.upsample, cnn=self.cnn,
                              detect_scale=self.detect_scale)
 
-    def ignored(self, why: str, *also: str) -> None:
-        """One warning line naming the detection options given (and the flags ``also``), which
-        nothing uses: ``why``."""
-        ignored([*given_flags(self), *also], why)
-
     def no_face_hint(self) -> str:
         """What to try when no face is found, of the dlib settings not given yet (MediaPipe has none)."""
         tries = [t for t, given in (("--upsample 2", self.upsample is not None), ("--cnn", self.cnn)) if not given]
@@ -127,7 +122,7 @@ def _listed(flags: list[str]) -> str:
 
 
 def ignored(flags: list[str], why: str) -> None:
-    """One warning line naming the detection options given (and ``also``), which nothing uses: ``why``."""
+    """One warning line ``FLAGS ignored: WHY`` when ``flags`` is not empty."""
     if flags:
         warning_line(f"{_listed(flags)} {'is' if len(flags) == 1 else 'are'} ignored: {why}")
 

@@ -225,12 +225,12 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
 def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool,
                   max_pixels: bool) -> None:
     """One warning line for the options ``fit`` does not use (detection's with ``--landmarks``, ...)."""
-    from candidefit.cli.options import ignored
+    from candidefit.cli.options import given_flags, ignored
 
-    if landmarks is not None:
+    if landmarks is not None:  # the detection options given are not used
         also = ["--all-faces"] * all_faces + ["--max-pixels"] * max_pixels
-        detection.ignored("--landmarks gives the points, nothing is detected" if not max_pixels else
-                          "--landmarks gives the points and --image-size the size: no photo is read", *also)
+        ignored([*given_flags(detection), *also], "--landmarks gives the points, nothing is detected" if not max_pixels
+                else "--landmarks gives the points and --image-size the size: no photo is read")
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
@@ -255,7 +255,7 @@ class _PhotoJob(_Tally):
     def __init__(self, detection: Detection, detect: bool, out_dir: Path | None, text: bool, **write_kw) -> None:
         super().__init__()
         self.detector = detection.detector() if detect else None
-        self.detector_name, self.used = detection.detector_name, detection.used() if detect else {}
+        self.used = detection.used() if detect else {}
         self.no_face_hint = detection.no_face_hint()
         self.out_dir, self.text, self.write_kw = out_dir, text, write_kw
         self.fitted: list = []  # (source, ImageFit) of each photo done
