@@ -224,7 +224,7 @@ class MuctChunk(WorkUnit):
         return out
 
 
-def _image_rows(unit: WorkUnit, state, config, k0: int, fit, item: str | None, frame: int = 0,
+def _image_rows(unit: WorkUnit, state, k0: int, fit, item: str | None, frame: int = 0,
                 time_s: float = math.nan, no_face_error: bool = True) -> list[dict[str, Any]]:
     """The rows of one fitted image: one per face, or one without a face."""
     model = state.model
@@ -264,7 +264,7 @@ class PhotoChunk(WorkUnit):
                     for k, p in enumerate(self.files)]
 
         def rows_of(k: int, fit) -> list[dict[str, Any]]:
-            rows = _image_rows(self, state, config, len(out), fit, self.files[k])
+            rows = _image_rows(self, state, len(out), fit, self.files[k])
             if config.overlays and fit.faces:
                 state.write_overlay(fit, config, self, self.names[k] if self.names else None, self.files[k])
             return rows
@@ -296,7 +296,7 @@ class LandmarkFile(WorkUnit):
             fit = fit_image(self.image, landmarks=self.source, scheme=self.scheme, model=state.model,
                             options=config.options, image_size=self.image_size,
                             search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
-            rows = _image_rows(self, state, config, 0, fit, self.image or self.source)
+            rows = _image_rows(self, state, 0, fit, self.image or self.source)
             if config.overlays and fit.faces and self.image is not None:
                 state.write_overlay(fit, config, self, None, self.source)
             return rows
@@ -343,7 +343,7 @@ class VideoFile(WorkUnit):
                                     search=FaceSearch(config.all_faces, config.min_score),
                                     start=FrameStart(fitters=state.fitters))
                     fit.timing["read"] = t - mark
-                    out += _image_rows(self, state, config, len(out), fit, None, index, time_s, False)
+                    out += _image_rows(self, state, len(out), fit, None, index, time_s, False)
                 except Exception as exc:  # noqa: BLE001 - recorded against this frame
                     out.append(face_row(state.model, self._base(len(out), frame=index, time_s=time_s),
                                         timing={"read": t - mark, "fit": time.perf_counter() - t},

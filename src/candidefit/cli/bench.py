@@ -121,7 +121,8 @@ def bench_video(
 
 
 def _print_bench(out: dict) -> None:
-    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`)."""
+    """The text form of ``bench``'s figures (:func:`candidefit.evaluation.bench.run_benchmark`): its
+    table, then fit_many's rates, the head pose's time, eos's."""
     load = out.get("load_average")
     notes, methods = [], list(out["methods"].items())
     if out.get("proposed_fixed_contour"):
@@ -129,31 +130,19 @@ def _print_bench(out: dict) -> None:
         notes.append("DLT-S-lambda fixed: contour='fixed'")
     keys = ("cpu_ms_median", "cpu_ms_p90", "wall_ms_median", "wall_ms_p90", "mse_px2_mean", "e_flip_mean")
     rows = [[name, *(f"{d[k]:.2f}" for k in keys)] for name, d in methods]
-    if out["eos_ms_median"] is not None:
-        notes += _eos_rows(rows, out)
+    if out["eos_ms_median"] is not None:  # eos's rows, with and without its contour
+        for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
+            rows.append([label, *(f"{out[f'{key}{part}']:.2f}" for part in
+                                  ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", ""])
+        notes.append("eos: fit_shape_and_pose with its default contour")
+        ratios = [f"{label} {out[key]:.1f}x" for label, key in (("eos / DLT-S-lambda", "eos_ratio"),
+                  ("eos no contour / DLT-S-lambda fixed", "eos_no_contour_ratio")) if out[key]]
+        if ratios:
+            notes.append("CPU medians: " + ", ".join(ratios))
     console().print(table(f"time per fit (ms), {out['faces']} synthetic iBUG-68 faces, 1 thread, CPU and wall"
                           + (f" (load {load[0]:.1f})" if load else ""),
                           ["method", "CPU med", "CPU p90", "wall med", "wall p90", "mse px²", "e_flip"], rows,
                           caption="; ".join(notes) or None))
-    _print_bench_lines(out)
-
-
-def _eos_rows(rows: list, out: dict) -> list[str]:
-    """Add eos's rows (with and without its contour) to ``bench``'s table; return their notes."""
-    for label, key in (("eos", "eos"), ("eos no contour", "eos_no_contour")):
-        rows.append([label, *(f"{out[f'{key}{part}']:.2f}" for part in
-                              ("_ms_median", "_ms_p90", "_wall_ms_median", "_wall_ms_p90")), "", ""])
-    notes = ["eos: fit_shape_and_pose with its default contour"]
-    ratios = [f"eos / DLT-S-lambda {out['eos_ratio']:.1f}x" if out["eos_ratio"] else "",
-              f"eos no contour / DLT-S-lambda fixed {out['eos_no_contour_ratio']:.1f}x"
-              if out["eos_no_contour_ratio"] else ""]
-    if any(ratios):
-        notes.append("CPU medians: " + ", ".join(r for r in ratios if r))
-    return notes
-
-
-def _print_bench_lines(out: dict) -> None:
-    """The lines of ``bench`` after its table: fit_many's rates, the head pose's time, eos's."""
     if out["fit_many_faces_per_s"]:
         rates = ", ".join(
             f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
