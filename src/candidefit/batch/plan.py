@@ -229,7 +229,8 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
 
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
-    """Every unit of ``inputs``, in input order, each partition once; InputError when no input is given."""
+    """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
+    row records); InputError when no input is given."""
     sources = [os.fspath(p) for p in inputs]
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")

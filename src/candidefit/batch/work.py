@@ -163,9 +163,8 @@ def arrow_schema(model, grouped: bool = False):
 
 
 def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
-    """The task of one unit: its rows as Parquet bytes, the fit's warnings in their metadata."""
-    import pyarrow as pa
-
+    """The task of one unit: its rows as Parquet bytes, the fit's warnings in their metadata
+    (``model``: outside a Dask worker)."""
     state = _state(model)
     with warnings.catch_warnings(record=True) as caught:  # for the client to report (partition_warnings)
         # every UserWarning (a truncated video), whatever filters a worker forked from the CLI inherited
@@ -178,7 +177,14 @@ def run_unit(unit: WorkUnit, config: BatchConfig, model=None) -> bytes:
     notes = list(dict.fromkeys(" ".join(str(w.message).split()) for w in caught))
     if notes:
         schema = schema.with_metadata({_WARNINGS_KEY: json.dumps(notes)})
-    # a text cell that is not UTF-8 (a name's surrogate escapes) with \xff escapes (Arrow strings are UTF-8)
+    return _parquet_bytes(rows, schema)
+
+
+def _parquet_bytes(rows: list[dict[str, Any]], schema) -> bytes:
+    """The rows as Parquet bytes of ``schema`` (a text cell that is not UTF-8 with ``\\xff`` escapes:
+    Arrow strings are UTF-8); a stage of docs/scripts/batch_stages.py."""
+    import pyarrow as pa
+
     text = {f.name for f in schema if pa.types.is_string(f.type)}
     cells = [{c: shown_path(v) if c in text and isinstance(v := r.get(c), str) else r.get(c) for c in schema.names}
              for r in rows]
