@@ -182,16 +182,16 @@ class MuctChunk(WorkUnit):
                 fits.update((k, (*self._fit(state, config.options, k), None)) for k in ks)
             else:
                 fits.update(zip(ks, self._fit_person(state, config.options, ks, person), strict=True))
+        results, errors, seconds, shared = zip(*(fits[k] for k in range(len(self.names))), strict=True)
         bases, boxes = [], []
-        for k, (name, line, lm) in enumerate(zip(self.names, self.lines, self.landmarks, strict=True)):
-            res, _, _, person = fits[k]
-            extra = {"person": person} if self.persons else {}
+        for k, (name, line, lm, res) in enumerate(zip(self.names, self.lines, self.landmarks, results, strict=True)):
+            extra = {"person": shared[k]} if self.persons else {}
             bases.append(self._base(k, item=name, line=int(line), n_detected=None, **extra,
                                     **({"face": 0} if res is not None else {})))
             ok = np.all(np.isfinite(lm), axis=1)
             boxes.append((*np.min(lm[ok], axis=0), *np.max(lm[ok], axis=0)) if res is not None else None)
-        return face_rows(state.model, bases, [fits[k][0] for k in range(len(bases))], boxes, [None] * len(bases),
-                         [{"fit": fits[k][2]} for k in range(len(bases))], [fits[k][1] for k in range(len(bases))])
+        return face_rows(state.model, bases, list(results), boxes, [None] * len(bases),
+                         [{"fit": t} for t in seconds], list(errors))
 
     def _fit(self, state, options, k: int) -> tuple:
         """Face ``k`` fitted alone: ``(result or None, error or None, seconds)``."""
