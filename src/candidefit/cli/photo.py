@@ -309,20 +309,17 @@ class _PhotoJob(_Tally):
             res, entry = outcome
             self.entries.append(entry)
             self.fitted.append((sources[k], res))
-            if self.text:
-                self._report(sources[k], res, entry)
-
-    def _report(self, source, res, entry: dict) -> None:
-        """The text lines of a fitted input: the faces, each face's line, the files written."""
-        what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
-                else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
-        stdout_line(f"{source}: {what} in {res.timing['total']:.2f} s")
-        for k, face in enumerate(res.faces):
-            stdout_line(_face_line(k, face))
-        if self.out_dir is not None:
-            o = entry["outputs"]
-            stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
-                                                                o["overlay"], o["json"]] if p))
+            if not self.text:
+                continue
+            what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
+                    else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
+            stdout_line(f"{sources[k]}: {what} in {res.timing['total']:.2f} s")  # the faces, the files written
+            for j, face in enumerate(res.faces):
+                stdout_line(_face_line(j, face))
+            if self.out_dir is not None:
+                o = entry["outputs"]
+                stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []),
+                                                                    o.get("openface"), o["overlay"], o["json"]] if p))
 
 
 @interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
