@@ -17,8 +17,8 @@ from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
-__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "write_partition",
-           "remove_dataset", "read", "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
+__all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "remove_dataset", "read",
+           "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.
@@ -47,9 +47,7 @@ def _check_entry(path: Path, kind: int) -> None:
 
 
 def check_folder(out: Path) -> None:
-    """Refuse (InputError naming the entry) a dataset folder whose own entries are not what a batch
-    makes: a regular manifest, ``input=*`` folders of regular files, ``_overlays`` of folders and
-    regular files, no symbolic link."""
+    """Refuse (InputError naming it) an entry of ``out`` a batch does not make (a link, a wrong kind)."""
     out = Path(out)
     for name in (MANIFEST, LOCK):
         _check_entry(out / name, stat.S_IFREG)
@@ -65,8 +63,7 @@ def check_folder(out: Path) -> None:
 
 
 def _open_lock(path: Path) -> tuple[int, bool]:
-    """The locked (``flock``) lock file's descriptor and whether this call made it (reopened if its
-    holder removed it meanwhile)."""
+    """The ``flock``-ed lock file's descriptor and whether this call made it."""
     import fcntl
 
     for _ in range(10):
@@ -122,24 +119,8 @@ def locked(out: Path) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def _check_units(units: Any, path: Path) -> None:
-    """Refuse a manifest whose ``units`` are not entries naming partitions of its folder."""
-    if not isinstance(units, list):
-        raise InputError("not a candidefit batch manifest (no list of units)", path)
-    for k, e in enumerate(units):
-        key = e.get("key") if isinstance(e, dict) else None
-        if not (isinstance(key, str) and _KEY.fullmatch(key)):
-            raise InputError(f"unit {k}: {key!r} is not a partition of this dataset (input=NAME/part-NNNNN.parquet)",
-                             path)
-        items = e.get("items")
-        if not (isinstance(items, int) and not isinstance(items, bool) and items >= 0):
-            raise InputError(f"unit {k}: items {items!r} is not a count", path)
-
-
 def load_manifest(out: Path) -> dict | None:
-    """The manifest of ``out`` (``format``, ``fingerprint``, ``settings``, ``units``: ``key``,
-    ``source``, ``kind``, ``items``; ``inputs``: :mod:`candidefit.batch.inputs`; ``version``), None
-    if there is none; InputError for one that is a link or names anything but partitions of ``out``."""
+    """The manifest of ``out`` (None: none); InputError for one that names anything but its partitions."""
     path = Path(out) / MANIFEST
     _check_entry(path, stat.S_IFREG)
     if not path.is_file():
@@ -150,14 +131,22 @@ def load_manifest(out: Path) -> dict | None:
         raise InputError(f"cannot read the batch manifest: {exc}", path) from None
     if not isinstance(data, dict) or data.get("format") != _FORMAT:
         raise InputError(f"not a candidefit batch manifest (format {_FORMAT!r} expected)", path)
-    _check_units(data.get("units"), path)
+    if not isinstance(data.get("units"), list):
+        raise InputError("not a candidefit batch manifest (no list of units)", path)
+    for k, e in enumerate(data["units"]):  # each names a partition of this folder
+        key = e.get("key") if isinstance(e, dict) else None
+        if not (isinstance(key, str) and _KEY.fullmatch(key)):
+            raise InputError(f"unit {k}: {key!r} is not a partition of this dataset (input=NAME/part-NNNNN.parquet)",
+                             path)
+        items = e.get("items")
+        if not (isinstance(items, int) and not isinstance(items, bool) and items >= 0):
+            raise InputError(f"unit {k}: items {items!r} is not a count", path)
     return data
 
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
                    previous: dict | None, inputs: dict | None = None) -> dict:
-    """Write the manifest of ``units`` and their ``inputs``' records, keeping those of ``previous``
-    this plan lacks (their partitions stay part of the dataset)."""
+    """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks."""
     from candidefit._version import __version__
 
     entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
@@ -182,14 +171,8 @@ def done_keys(out: Path) -> set[str]:
     return {p.relative_to(out).as_posix() for p in _partitions(out)}
 
 
-def write_partition(out: Path, key: str, data: bytes) -> Path:
-    """Write one partition's Parquet bytes atomically (temporary file, then rename)."""
-    return write_file(Path(out) / key, data)
-
-
 def remove_stale(out: Path) -> None:
-    """Remove the temporary files of killed runs (their processes ended) in ``out``, its partitions
-    and its overlay folders."""
+    """Remove the temporary files of killed runs in ``out``, its partitions and its overlay folders."""
     remove_stale_temp_files(out)
     for d in [*Path(out).glob("input=*"), *Path(out).glob(f"{OVERLAYS}/*")]:
         remove_stale_temp_files(d)
@@ -201,8 +184,7 @@ def _inputs(manifest: dict | None) -> set[str]:
 
 
 def check_owned(out: Path, manifest: dict | None) -> None:
-    """Refuse (InputError naming it) an ``input=*`` folder or an ``_overlays/*`` entry of ``out``
-    that no unit of ``manifest`` (None: the folder has none) names: a batch did not make it."""
+    """Refuse (InputError naming it) an ``input=*`` or ``_overlays/*`` entry no unit of ``manifest`` names."""
     out = Path(out)
     mine = _inputs(manifest)
     why = f"no unit of its {MANIFEST} names it" if manifest is not None else f"the folder has no {MANIFEST}"
@@ -215,8 +197,7 @@ def check_owned(out: Path, manifest: dict | None) -> None:
 
 
 def remove_dataset(out: Path, manifest: dict | None) -> None:
-    """Remove from ``out`` the partitions and overlays of the units ``manifest`` lists, then the
-    manifest (nothing else: None removes nothing)."""
+    """Remove the partitions and overlays of the units ``manifest`` lists, then the manifest."""
     if manifest is None:
         return
     out = Path(out)
@@ -234,8 +215,7 @@ def remove_dataset(out: Path, manifest: dict | None) -> None:
 
 
 def _overlay_sets(folder: Path) -> list[Path]:
-    """The files of the output sets in a batch's overlay ``folder`` (each JSON manifest and the files it
-    lists); InputError for a JSON that is no manifest or a listed file changed since it was written."""
+    """The files of the output sets in an overlay ``folder``; InputError for one edited since it was written."""
     from candidefit.io.fileset import FileSet, listed_files
 
     files = []

@@ -7,20 +7,22 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
-from contextlib import suppress
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager, suppress
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
 from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
-from candidefit.batch.units import MuctChunk
+from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
+from candidefit.util.atomic import write_file
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
 from candidefit.util.workers import usable_cpus
@@ -62,12 +64,8 @@ class BatchPlugin(_PluginBase):
 
 @dataclass
 class BatchSummary:
-    """What the dataset holds (also the inputs of earlier runs into it): ``units``, ``faces`` and
-    ``failures`` (rows), the first ``failed`` lines (at most :data:`MAX_LISTED`); what this run did:
-    ``units_run``, ``faces_run``, ``seconds`` (cluster start-up included), ``faces_per_s``, the
-    cluster (``workers``, ``scheduler``, ``dashboard``: None without bokeh),
-    ``memory_per_worker_mb``; ``complete`` False when interrupted (by the signal named
-    ``interrupted_by``)."""
+    """What the dataset holds (``units``, ``faces``, ``failures``, the first :data:`MAX_LISTED`
+    ``failed`` lines) and what this run did (``seconds`` with the cluster's start-up)."""
 
     output: str
     units: int = 0
@@ -86,8 +84,6 @@ class BatchSummary:
     interrupted_by: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
         return asdict(self)
 
 
@@ -100,90 +96,61 @@ def _have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
-class _Cluster:
-    """A Dask client: connected to ``scheduler``, or to a local cluster of ``workers`` processes
-    (one thread each) that it owns and closes (``with`` block)."""
+@contextmanager
+def _cluster(scheduler: str | None, workers: int | None) -> Iterator[SimpleNamespace]:
+    """A Dask client of ``scheduler``, or of a local cluster of ``workers`` processes that it closes."""
+    from distributed import Client
 
-    def __init__(self, scheduler: str | None, workers: int | None):
-        self.scheduler_arg, self.n_workers = scheduler, workers
-        self.cluster: Any = None
-        self.client: Any = None
+    c = SimpleNamespace(client=None, cluster=None, dashboard=None)
+    try:
+        if scheduler:
+            try:
+                c.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise scheduler_error(scheduler, "cannot reach it", exc) from None
+        else:
+            import dask
+            from distributed import LocalCluster
 
-    def __enter__(self) -> _Cluster:
-        from distributed import Client
-
+            with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
+                c.cluster = LocalCluster(n_workers=workers or usable_cpus(), threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                         silence_logs=logging.ERROR, worker_dashboard_address=None)
+            c.client = Client(c.cluster)
+        if _have("bokeh"):
+            with suppress(Exception):  # a scheduler without a dashboard
+                c.dashboard = c.client.dashboard_link
+        yield c
+    finally:
+        levels = _silence_logs()  # the shutdown's connection errors are no news (a SIGTERM's traceback)
         try:
-            if self.scheduler_arg:
-                try:
-                    self.client = Client(self.scheduler_arg, timeout=SCHEDULER_TIMEOUT_S)
-                except (OSError, TimeoutError, ValueError) as exc:
-                    raise scheduler_error(self.scheduler_arg, "cannot reach it", exc) from None
-            else:
-                import dask
-                from distributed import LocalCluster
-
-                n = self.n_workers or usable_cpus()
-                with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
-                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                                dashboard_address="127.0.0.1:0",
-                                                silence_logs=logging.ERROR, worker_dashboard_address=None)
-                self.client = Client(self.cluster)
-        except BaseException:
-            self.__exit__(None, None, None)
-            raise
-        return self
-
-    @property
-    def dashboard(self) -> str | None:
-        if not _have("bokeh"):
-            return None
-        try:
-            return self.client.dashboard_link
-        except Exception:  # noqa: BLE001 - a scheduler without a dashboard
-            return None
-
-    def __exit__(self, *exc) -> None:
-        restore = _silence_logs()  # the shutdown's connection errors are no news (a SIGTERM's traceback)
-        try:
-            if self.client is not None and self.cluster is not None:
-                _on_workers(self.client, _silence_worker_logs)  # our own workers only, never a user's cluster's
-            for part in (self.client, self.cluster):
+            if c.client is not None and c.cluster is not None:
+                _on_workers(c.client, _silence_logs)  # our own workers only, never a user's cluster's
+            for part in (c.client, c.cluster):
                 if part is not None:
                     with suppress(Exception):  # closing what may already be gone
                         part.close()
         finally:
-            self.client = self.cluster = None
-            restore()
+            for lg, level in levels:
+                lg.setLevel(level)
 
 
 #: The loggers silenced while a cluster shuts down (and their children).
 _SHUTDOWN_LOGGERS = ("distributed", "tornado", "asyncio")
 
 
-def _silence_logs() -> Callable[[], None]:
-    """Silence the loggers of :data:`_SHUTDOWN_LOGGERS` in this process; the function that
-    restores their levels."""
+def _silence_logs() -> list[tuple[logging.Logger, int]]:
+    """Silence the loggers of :data:`_SHUTDOWN_LOGGERS` in this process; their levels before."""
     names = [n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] in _SHUTDOWN_LOGGERS]
     loggers = [logging.getLogger(n) for n in dict.fromkeys([*_SHUTDOWN_LOGGERS, *names])]
     levels = [(lg, lg.level) for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)
-
-    def restore() -> None:
-        for lg, level in levels:
-            lg.setLevel(level)
-
-    return restore
-
-
-def _silence_worker_logs() -> None:
-    """:func:`_silence_logs` on a worker (for good: it is shutting down)."""
-    _silence_logs()
+    return levels
 
 
 def _on_workers(client, function, seconds: float = 5.0) -> None:
-    """``client.run(function)`` on every worker, waiting at most ``seconds`` (a worker that does
-    not answer is not waited for; its errors are ignored)."""
+    """``client.run(function)`` on every worker, waiting at most ``seconds`` (errors ignored)."""
     import threading
 
     def call() -> None:
@@ -193,12 +160,6 @@ def _on_workers(client, function, seconds: float = 5.0) -> None:
     t = threading.Thread(target=call, daemon=True)
     t.start()
     t.join(seconds)
-
-
-def _memory_mb() -> float:
-    import psutil
-
-    return psutil.Process().memory_info().rss / 1e6
 
 
 def _count(out: Path, keys: Iterable[str]) -> tuple[int, int, list[str]]:
@@ -255,11 +216,9 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 @dataclass(frozen=True)
 class BatchHooks:
-    """Where :func:`run` reports: ``progress(done, total)`` with the items (faces, photos,
-    frames) done; ``report(line)`` the cluster and its dashboard; ``warn(line)`` each problem
-    found while planning and each warning of the workers' fits (default :func:`warnings.warn`);
-    ``interrupted(summary)`` the partial summary of an interrupted run (what the dataset holds
-    then), before the interruption is raised again.
+    """Where :func:`run` reports: ``progress(done, total)`` of the items (faces, photos, frames);
+    ``report(line)`` the cluster; ``warn(line)`` each problem (default :func:`warnings.warn`);
+    ``interrupted(summary)`` the partial summary, before the interruption is raised again.
 
     >>> BatchHooks().progress is None
     True
@@ -330,8 +289,7 @@ def _timed(summary: BatchSummary, t0: float) -> BatchSummary:
 
 
 def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: float) -> BatchSummary:
-    """The partial summary of a run interrupted by ``exc``: ``complete`` False, the signal, and what
-    the dataset holds (the partitions on disk; those written by this run)."""
+    """The partial summary of a run interrupted by ``exc``: what the dataset holds."""
     summary.complete = False
     summary.interrupted_by = signal_of(exc).name
     with suppress(Exception):  # a dataset not yet made or unreadable: the counts stay 0
@@ -342,9 +300,7 @@ def _interrupted(summary: BatchSummary, job: _Job, exc: KeyboardInterrupt, t0: f
 
 
 def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) -> BatchConfig:
-    """``config`` with its options merged with ``fit_kwargs``, its values normalised and ``out``
-    set; InputError naming a count that is not a whole number >= 1, a ``min_score`` that is not a finite
-    number or a ``max_pixels`` below 0."""
+    """``config`` checked and normalised, its options merged with ``fit_kwargs`` and ``out`` set."""
     for name, value in (("workers", workers), ("every", config.every), ("chunk_size", config.chunk_size),
                         ("video_chunk", config.video_chunk)):
         if value is not None:
@@ -364,8 +320,7 @@ def _checked(config: BatchConfig, workers: int | None, out, fit_kwargs: dict) ->
 
 @dataclass(frozen=True)
 class _Job:
-    """What a run's steps share: the settings, the model, the dataset folder, the cluster asked
-    for, where the lines and the progress go."""
+    """What a run's steps share."""
 
     config: BatchConfig
     model: Any
@@ -380,8 +335,7 @@ class _Job:
 
 def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool,
                  summary: BatchSummary) -> None:
-    """The run on the locked dataset ``job.out``: check it, plan against what it holds, fit what
-    is missing; fills ``summary`` (not its times). ``folders``: the folder inputs (their records)."""
+    """The run on the locked dataset: check it, plan against what it holds, fit what is missing."""
     out = job.out
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
@@ -414,9 +368,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
 
 
 def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bool]:
-    """Whether ``retry_failed`` refits every unit that reads an input file (so that a file changed
-    since leaves no stale row): its input planned into the manifest's units, each holding an error
-    row or not on disk yet."""
+    """Whether ``retry_failed`` refits every unit that reads an input file (no stale row left)."""
     def by_input(keys: Iterable[str]) -> dict[str, set[str]]:
         out: dict[str, set[str]] = {}
         for k in keys:
@@ -435,8 +387,7 @@ def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bo
 
 
 def _planned(inputs, config, warn) -> list:
-    """The units of ``inputs`` (:func:`candidefit.batch.plan.plan_units`), the planning's warnings
-    passed on to ``warn``; an InputError (one line) when no unit has anything to fit."""
+    """The units of ``inputs`` (warnings passed to ``warn``); InputError when none has anything to fit."""
     notes: list[str] = []
     units = plan_units(inputs, config, notes.append)
     if not any(u.fits for u in units):
@@ -455,15 +406,14 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
     """Send ``todo`` to the cluster and write each partition as it comes back."""
     from distributed import as_completed
 
-    with _Cluster(job.scheduler, job.workers) as c:
+    with _cluster(job.scheduler, job.workers) as c:
         client = c.client
         info = client.scheduler_info()
         summary.workers = len(info.get("workers", {}))
         summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
         job.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
-        job.report(f"dashboard: {summary.dashboard}" if summary.dashboard
-                         else "dashboard: not available (pip install bokeh)")
+        job.report(f"dashboard: {summary.dashboard or 'not available (pip install bokeh)'}")
         client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
         job.progress(done, total)
         futures = {client.submit(run_unit, u, job.config, key=f"candidefit-{u.key}-{os.getpid()}", pure=False): u
@@ -472,21 +422,17 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
             unit = futures[fut]
             try:
                 data = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: recorded
-                data = _error_partition(unit, job.model, exc)
-            dataset.write_partition(job.out, unit.key, data)
+            except Exception as exc:  # noqa: BLE001 - a worker lost or a task that failed: one error row
+                failed = FailedInput(unit.input, unit.source, unit.chunk, message=error_message(exc))
+                data = run_unit(failed, BatchConfig(), job.model)
+            write_file(job.out / unit.key, data)  # atomically: a partition on disk is a unit done
             job.written.append(unit.key)
             for note in partition_warnings(data):  # a worker's warnings, reported here (one line each)
                 job.warn(note)
             done += unit.n_items
             job.progress(done, total)
         with suppress(Exception):  # a measurement, never a reason to fail
-            summary.memory_per_worker_mb = [round(v, 1) for v in client.run(_memory_mb).values()]
+            import psutil
 
-
-def _error_partition(unit, model, exc: BaseException) -> bytes:
-    """The partition of a unit whose task failed (its error on one row)."""
-    from candidefit.batch.units import FailedInput, error_message
-
-    failed = FailedInput(unit.input, unit.source, unit.chunk, message=error_message(exc))
-    return run_unit(failed, BatchConfig(), model)
+            rss = client.run(lambda: psutil.Process().memory_info().rss)
+            summary.memory_per_worker_mb = [round(v / 1e6, 1) for v in rss.values()]

@@ -16,6 +16,8 @@ from typing import Any
 
 import typer
 
+from candidefit.cli.batch import batch
+from candidefit.cli.bench import bench
 from candidefit.cli.common import (
     SCHEMES,
     HelpCommand,
@@ -31,7 +33,10 @@ from candidefit.cli.common import (
     stdout_line,
 )
 from candidefit.cli.common import print_json as _print_json
+from candidefit.cli.evaluate import evaluate
 from candidefit.cli.options import LambdaCOpt, check_scheme
+from candidefit.cli.photo import demo, fit, track
+from candidefit.cli.view import view
 from candidefit.errors import CandidefitError, InputError
 
 app = typer.Typer(name="candidefit",
@@ -136,8 +141,7 @@ def subsets(
 
 
 def _tied(m, scheme) -> dict[str, list[str]]:
-    """The animation units the fit ties into a named unit (:func:`candidefit.fit.ties.unit_ties`):
-    named id → the tied ids."""
+    """The animation units the fit ties into a named unit: named id → the tied ids."""
     from candidefit.fit.ties import unit_ties
 
     ids = m.animation_unit_ids
@@ -154,24 +158,12 @@ def _confounded(m, scheme) -> dict[str, dict]:
             for j, ii in confounded_shape_units(scheme.pair_rows(m.S), scheme.pair_rows(m.A)).items()}
 
 
-def _register_commands() -> None:
-    from candidefit.cli.bench import bench
-    from candidefit.cli.evaluate import evaluate
-    from candidefit.cli.photo import demo, fit, track
-    from candidefit.cli.view import view
-
-    app.command(cls=HelpCommand)(fit)
-    app.command(cls=HelpCommand)(track)
-    app.command(cls=HelpCommand)(demo)
-    app.add_typer(evaluate, name="evaluate")
-    app.add_typer(bench, name="bench")
-    app.command(cls=HelpCommand)(view)
-    from candidefit.cli.batch import batch
-
-    app.command(cls=HelpCommand)(batch)
-
-
-_register_commands()
+for command in (fit, track, demo):
+    app.command(cls=HelpCommand)(command)
+app.add_typer(evaluate, name="evaluate")
+app.add_typer(bench, name="bench")
+app.command(cls=HelpCommand)(view)
+app.command(cls=HelpCommand)(batch)
 
 
 @model_app.command("install", cls=HelpCommand)
@@ -200,8 +192,7 @@ def model_install(
 
 
 def _check_replaced(file: Path, force: bool) -> None:
-    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint (an
-    unreadable one too) with ``file``."""
+    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint."""
     from candidefit.model.lookup import load_model, user_model_path
 
     dest = user_model_path()
@@ -229,8 +220,7 @@ def model_path(model: Path | None = ModelPathOpt):
 
 
 def _one_blas_thread() -> None:
-    """One BLAS thread: fits work on matrices of a few hundred entries (OpenBLAS's threads: 3x
-    slower on 2 cores); worker processes give the parallelism."""
+    """One BLAS thread (OpenBLAS's threads: 3x slower on 2 cores for these small matrices)."""
     with suppress(Exception):  # a speed setting, never a reason to fail
         from threadpoolctl import threadpool_limits
 
@@ -258,8 +248,7 @@ def main(argv: list[str] | None = None) -> int:
 
 @contextmanager
 def _sigint_noted() -> Iterator[Callable[[], bool]]:
-    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``): an interrupt
-    that surfaces as another exception (an interrupted import) is reported as one."""
+    """Ctrl-C raises KeyboardInterrupt and is noted (yields ``interrupted() -> bool``)."""
     noted: list[int] = []
 
     def on_sigint(signum, frame):
@@ -281,8 +270,7 @@ def _sigint_noted() -> Iterator[Callable[[], bool]]:
 
 
 def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
-    """The Typer app, with every error it raises turned into one line and an exit status (and,
-    for a command given ``--json`` that printed nothing, the JSON object ``{"error": MESSAGE}``)."""
+    """The Typer app, every error it raises one line and an exit status (``--json``: also ``{"error": ...}``)."""
     args, printed = list(sys.argv[1:] if argv is None else argv), json_printed()
 
     def failed(message: str, status: int) -> int:
@@ -317,8 +305,7 @@ def _run(argv: list[str] | None, interrupted=lambda: False) -> int:
 
 
 def _usage_error(exc: Any, argv: list[str]) -> str | None:
-    """The error message of a usage error (a group without a command: its help on stdout, then
-    the line ``candidefit: error: missing command ...``, and None)."""
+    """The message of a usage error (None: a group without a command, its help printed)."""
     ctx = getattr(exc, "ctx", None)
     path = getattr(ctx, "command_path", None) or " ".join(_command(argv)[1])
     message = exc.format_message().strip()
@@ -337,8 +324,7 @@ def _usage_error(exc: Any, argv: list[str]) -> str | None:
 
 
 def _command(argv: list[str]) -> tuple[Any, list[str]]:
-    """The (sub)command that ``argv`` names, and ``candidefit`` and the names of its path (for
-    the help hint)."""
+    """The (sub)command that ``argv`` names and its path's names."""
     group, path = typer.main.get_command(app), ["candidefit"]
     for token in argv:
         sub = getattr(group, "commands", {}).get(token)

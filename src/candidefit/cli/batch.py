@@ -5,8 +5,6 @@ interrupted (the partitions written stay; the same command resumes)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -41,20 +39,9 @@ from candidefit.errors import InputError
 
 __all__ = ["batch"]
 
-#: The library's words in a batch's messages (and its rows' errors) and the flags the CLI names instead.
-@contextmanager
-def _flags_named() -> Iterator[None]:
-    """An InputError of the library names the flags (:func:`~candidefit.cli.common.flagged`):
-    ``resume=False`` as ``--restart``."""
-    try:
-        yield
-    except InputError as exc:
-        raise InputError(flagged(exc.message), exc.path, exc.line, exc.param) from None
-
 
 def _rate(faces_per_s: float) -> str:
-    """The fitting rate as the summary line says it: ``12.3 faces/s``, or ``21.9 s/face`` below one
-    face a second (where faces/s would round to 0.0)."""
+    """``12.3 faces/s``, or ``21.9 s/face`` below one face a second."""
     if 0 < faces_per_s < 1:
         return f"{1 / faces_per_s:.1f} s/face"
     return f"{faces_per_s:.1f} faces/s"
@@ -107,7 +94,7 @@ def batch(
     check_scheme(scheme, m)
     if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") for p in inputs):
         ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one")
-    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar, _flags_named():
+    with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar:
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
@@ -120,8 +107,7 @@ def batch(
 
 
 def _report(s, json_out: bool) -> None:
-    """The failures of a run (one line each, at most those the summary lists), then its summary
-    (one line, or the JSON object); exit 1 when some rows failed, 2 when nothing was fitted."""
+    """The failures of a run (one line each), then its summary; exit 1 when some failed, 2 when all."""
     for line in s.failed:
         error_line(flagged(line))  # the rows keep the library's words
     if s.failures > len(s.failed):

@@ -97,11 +97,6 @@ class Detection:
         return make_detector(self.detector_name, tracking=tracking, upsample=self.upsample, cnn=self.cnn,
                              detect_scale=self.detect_scale)
 
-    def ignored(self, why: str, *also: str) -> None:
-        """One warning line naming the detection options given (and the flags ``also``), which
-        nothing uses: ``why``."""
-        ignored([*given_flags(self), *also], why)
-
     def no_face_hint(self) -> str:
         """What to try when no face is found, of the dlib settings not given yet (MediaPipe has none)."""
         tries = [t for t, given in (("--upsample 2", self.upsample is not None), ("--cnn", self.cnn)) if not given]
@@ -115,8 +110,7 @@ class Detection:
 
 
 def given_flags(group: Fitting | Detection, names: tuple[str, ...] | None = None) -> list[str]:
-    """The flags of the fields ``names`` (default: all) of ``group`` whose values are not their
-    defaults: the options given."""
+    """The flags of the fields ``names`` (default: all) of ``group`` not at their defaults."""
     flags = flag_names()
     return [flags[f.name] for f in fields(group)
             if (names is None or f.name in names) and getattr(group, f.name) != f.default]
@@ -184,8 +178,7 @@ LambdaCOpt = typer.Option(0.3, "--lambda-c", help="Correlation threshold λ_c, i
 
 
 def check_scheme(scheme: str, model):
-    """The scheme of ``--scheme``, checked before any work, also where it is not used (detection,
-    tables): a bad one is an InputError naming the flag."""
+    """The scheme of ``--scheme``, checked before any work (a bad one: an InputError naming the flag)."""
     from candidefit.fit.schemes import get_scheme
 
     try:
@@ -207,8 +200,7 @@ def max_pixels_limit(value: int | None) -> int:
 
 
 def check_gltf(gltf: bool) -> None:
-    """Refuse ``--gltf``, before any work, when pygltflib is not installed: one line naming the flag
-    and the extra (:mod:`candidefit.io.gltf`'s own import and hint)."""
+    """Refuse ``--gltf``, before any work, when pygltflib is not installed."""
     from candidefit.io import gltf as glb
 
     if gltf:
@@ -219,8 +211,7 @@ def check_gltf(gltf: bool) -> None:
 
 
 def check_image_size(image_size: tuple[int, int] | None) -> None:
-    """Refuse an ``--image-size`` that is not two whole numbers in range, once, before any input
-    is read, in one wording whatever the bad value (the library's, with the flag)."""
+    """Refuse an ``--image-size`` that is not two whole numbers in range, before any input is read."""
     from candidefit.fit.options import COORDINATE_MAX_PX
 
     if image_size is not None and not all(1 <= v <= COORDINATE_MAX_PX for v in image_size):

@@ -60,18 +60,6 @@ __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 #: The photos ``candidefit demo`` fits (in ``../shared/images`` beside the checkout).
 DEMO_IMAGES = ("einstein.jpg", "image_0010.png", "obama.jpg", "biden.jpg")
 
-def _check_faces(source, faces) -> None:
-    """Print each face's sanity-check warnings (``SOURCE: face K: code: message``) and refuse the
-    input (:class:`FitError`, nothing written) if a face's result is not finite."""
-    for k, face in enumerate(faces):
-        for w in face.result.warnings:
-            warning_line(f"{source}: face {k}: {w}")
-    bad = [k for k, face in enumerate(faces) if not face.result.finite]
-    if bad:
-        raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
-                       "nothing written for this input")
-
-
 def _input_error(source, exc: Exception) -> str:
     """One line reporting ``exc`` against the input ``source``: ``SOURCE: message`` (an error naming
     a file, the input or its landmarks file, is kept as it is; an unexpected exception, a bug, is
@@ -87,8 +75,7 @@ def _input_error(source, exc: Exception) -> str:
 
 
 def _not_a_photo_hint(source) -> str:
-    """What to do with an IMAGE argument that is a folder, one of candidefit's results or a landmark
-    file (else nothing)."""
+    """What to do with an IMAGE argument that is a folder, a candidefit result or a landmark file."""
     path = Path(source)
     if path.is_dir():
         return f" (a folder of photos: candidefit batch {source} fits every photo in it)"
@@ -108,24 +95,22 @@ OpenFaceOpt = typer.Option(False, "--openface", help="Also write OpenFace 2.0's 
 
 
 class _Tally:
-    """The entries of a command's inputs (one JSON object each) and how many succeeded and failed."""
+    """The entries of a command's inputs (one JSON object each; a failed one has its ``error``)."""
 
     def __init__(self) -> None:
         self.entries: list[dict] = []
         self.extra: dict = {}  # more keys of the JSON object and of each input's (fit --same-person)
-        self.n_ok = self.n_failed = 0
 
     def finish(self, json_out: bool, key: str) -> None:
-        """Print the one JSON object (the entry of one input, else ``{KEY: [entries]}``) with
-        ``json_out``; exit with 1 when some inputs failed, 2 when all did."""
+        """Print the one JSON object with ``json_out``; exit 1 when some inputs failed, 2 when all did."""
         if json_out:
             _print_json(self.entries[0] if len(self.entries) == 1 else {key: self.entries, **self.extra})
-        if self.n_failed:
-            raise typer.Exit(1 if self.n_ok else 2)
+        failed = sum("error" in e for e in self.entries)
+        if failed:
+            raise typer.Exit(1 if failed < len(self.entries) else 2)
 
     def finish_interrupted(self, json_out: bool, key: str, n_inputs: int, exc: KeyboardInterrupt) -> None:
-        """With ``json_out``, the one JSON object of a run interrupted by ``exc``: the entry of one
-        input, else ``{KEY: [entries so far], "complete": false, "interrupted_by": SIGNAL}``."""
+        """With ``json_out``, the one JSON object of a run interrupted by ``exc``."""
         if not json_out:
             return
         if n_inputs == 1 and self.entries:
@@ -135,8 +120,7 @@ class _Tally:
 
 
 def _face_line(k: int, face) -> str:
-    """The text summary of one face; without a head pose it says so instead of printing angles
-    (the reason is the face's ``no_head_pose`` warning line)."""
+    """The text summary of one face (without a head pose: it says so)."""
     r = face.result
     if r.pose is not None:
         p = r.pose.to_dict()
@@ -214,8 +198,8 @@ def fit(
 
 def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple[int, int] | None,
                 landmarks: Path | None) -> list[Path]:
-    """The photos of ``fit`` (IMAGE arguments, or ``--image``), with the refusal of every
-    combination of IMAGE, ``--image``, ``--image-size`` and ``--landmarks`` that does not fit."""
+    """The photos of ``fit``, every combination of IMAGE, ``--image``, ``--image-size`` and
+    ``--landmarks`` that does not fit refused."""
     photos = list(images or [])
     if image is not None:
         if photos:
@@ -240,24 +224,20 @@ def _fit_photos(images: list[Path] | None, image: Path | None, image_size: tuple
 
 def _warn_ignored(detection: Detection, landmarks: Path | None, scheme: str, all_faces: bool,
                   max_pixels: bool) -> None:
-    """One warning line for the options ``fit`` does not use: those of detection with
-    ``--landmarks`` (and ``max_pixels``: ``--max-pixels`` given with ``--image-size``, no photo
-    read), ``--scheme`` without (the detector's points have its scheme)."""
-    from candidefit.cli.options import ignored
+    """One warning line for the options ``fit`` does not use (detection's with ``--landmarks``, ...)."""
+    from candidefit.cli.options import given_flags, ignored
 
-    if landmarks is not None:
+    if landmarks is not None:  # the detection options given are not used
         also = ["--all-faces"] * all_faces + ["--max-pixels"] * max_pixels
-        detection.ignored("--landmarks gives the points, nothing is detected" if not max_pixels else
-                          "--landmarks gives the points and --image-size the size: no photo is read", *also)
+        ignored([*given_flags(detection), *also], "--landmarks gives the points, nothing is detected" if not max_pixels
+                else "--landmarks gives the points and --image-size the size: no photo is read")
     elif scheme != SchemeOpt.default:
         ignored(["--scheme"], f"the points of {detection.detector_name} are in its scheme "
                 f"({detection.used()['scheme']}); --scheme is the scheme of --landmarks files")
 
 
 def _fit_output_dir(output: Path | None, detect: bool, needs: str | None) -> Path | None:
-    """The folder ``fit`` writes into, checked (an unwritable folder: one line, nothing done, exit
-    2): ``-o``, else the current folder for detected photos, else none (``--landmarks``: nothing
-    written; refused with the flag ``needs`` that writes files)."""
+    """The folder ``fit`` writes into, checked (None: ``--landmarks`` without ``-o``)."""
     from candidefit.photo.outputs import check_output_dir
 
     out_dir = output if output is not None else (Path(".") if detect else None)
@@ -270,20 +250,18 @@ def _fit_output_dir(output: Path | None, detect: bool, needs: str | None) -> Pat
 
 
 class _PhotoJob(_Tally):
-    """``fit``'s and ``demo``'s work on photos (:func:`candidefit.photo.each.fit_each`): each one
-    fitted, checked, written and reported, or its error reported on one line."""
+    """``fit``'s and ``demo``'s work on photos: each fitted, checked, written and reported."""
 
     def __init__(self, detection: Detection, detect: bool, out_dir: Path | None, text: bool, **write_kw) -> None:
         super().__init__()
         self.detector = detection.detector() if detect else None
-        self.detector_name, self.used = detection.detector_name, detection.used() if detect else {}
+        self.used = detection.used() if detect else {}
         self.no_face_hint = detection.no_face_hint()
         self.out_dir, self.text, self.write_kw = out_dir, text, write_kw
         self.fitted: list = []  # (source, ImageFit) of each photo done
 
     def check_outputs(self, inputs: list, sources: list, landmarks: Path | None = None) -> None:
-        """Before any photo is fitted: refuse outputs that would replace an input or a file candidefit
-        did not write (:func:`candidefit.photo.outputs.photo_set`)."""
+        """Refuse outputs that would replace an input or a file candidefit did not write."""
         from candidefit.photo.outputs import output_names, photo_set
 
         given = {**{f"inputs[{k}]": p for k, p in enumerate(inputs)}, "landmarks": landmarks}  # every photo's
@@ -306,7 +284,13 @@ class _PhotoJob(_Tally):
                 warning_line(w)
             if not res.faces:
                 raise InputError(flagged(f"no face found{res.no_face_reason() or self.no_face_hint}"), inputs[k])
-            _check_faces(sources[k], res.faces)
+            for j, face in enumerate(res.faces):  # its sanity-check warnings
+                for w in face.result.warnings:
+                    warning_line(f"{sources[k]}: face {j}: {w}")
+            bad = [j for j, face in enumerate(res.faces) if not face.result.finite]
+            if bad:
+                raise FitError(f"face {', '.join(map(str, bad))}: the fit is not finite (NaN or inf); "
+                               "nothing written for this input")
             extra = {**self.used, **notes[k], **self.extra}  # fit --same-person: its same_person in every JSON
             if self.out_dir is None:
                 return res, versioned({**res.to_dict(), **extra})  # as NAME.json
@@ -317,30 +301,25 @@ class _PhotoJob(_Tally):
         fits = fit_each(inputs, self.detector, done, model=self.write_kw["model"], **fit_kw)
         for k, (path, outcome) in enumerate(fits):
             if isinstance(outcome, Exception):
-                self.n_failed += 1
                 hint = _not_a_photo_hint(sources[k]) if self.detector is not None else ""  # not --landmarks
                 error_line(_input_error(sources[k], outcome) + hint)
                 self.entries.append({"image": None if path is None else stored_path(path), "faces": [], **self.used,
                                      **notes[k], "error": str(outcome)})
                 continue
             res, entry = outcome
-            self.n_ok += 1
             self.entries.append(entry)
             self.fitted.append((sources[k], res))
-            if self.text:
-                self._report(sources[k], res, entry)
-
-    def _report(self, source, res, entry: dict) -> None:
-        """The text lines of a fitted input: the faces, each face's line, the files written."""
-        what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
-                else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
-        stdout_line(f"{source}: {what} in {res.timing['total']:.2f} s")
-        for k, face in enumerate(res.faces):
-            stdout_line(_face_line(k, face))
-        if self.out_dir is not None:
-            o = entry["outputs"]
-            stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []), o.get("openface"),
-                                                                o["overlay"], o["json"]] if p))
+            if not self.text:
+                continue
+            what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
+                    else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
+            stdout_line(f"{sources[k]}: {what} in {res.timing['total']:.2f} s")  # the faces, the files written
+            for j, face in enumerate(res.faces):
+                stdout_line(_face_line(j, face))
+            if self.out_dir is not None:
+                o = entry["outputs"]
+                stdout_line("  wrote " + ", ".join(str(p) for p in [*o["meshes"], *o.get("gltf", []),
+                                                                    o.get("openface"), o["overlay"], o["json"]] if p))
 
 
 @interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
@@ -414,8 +393,7 @@ def _track_videos(videos: list[Path] | None, source: str | None) -> list[Path]:
 
 
 class _TrackJob(_Tally):
-    """``track``'s work on one video after another (a fresh tracker for each): track it, report
-    its warnings and files, or its error on one line, and go on."""
+    """``track``'s work on one video after another (a fresh tracker for each)."""
 
     def __init__(self, new_detector: Callable[[], object], source: str | None, json_out: bool, *,
                  model, options, track, output: Path, progress: bool) -> None:
@@ -434,57 +412,46 @@ class _TrackJob(_Tally):
                 entry["notes"] = [note]
             if self.entries:  # a fresh tracker for every video
                 self.detector = self.new_detector()
-            try:
-                res = self._track(video, name, entry)
-            except KeyboardInterrupt as exc:  # its frames done were kept: say so, then stop
-                kept = getattr(exc, "partial", None)
-                if kept is not None:
-                    entry.update(_track_entry(kept))
-                    self._check(video, kept)
-                raise
+            res = self._track(video, name, entry)
             entry.update(_track_entry(res))
             self._check(video, res)
-            self.n_ok += 1
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
                                                 if res.files.get(k)), res.files["json"]]
                 stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote " + ", ".join(files))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
-            self.n_failed += 1
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
             error_line(cli_message(exc) if live else _input_error(video, exc))
             entry["error"] = str(exc)
         except KeyboardInterrupt as exc:  # the entry says so (the partial summary when the frames were kept)
+            kept = getattr(exc, "partial", None)
+            if kept is not None:  # its frames done were kept: say so, then stop
+                entry.update(_track_entry(kept))
+                self._check(video, kept)
             entry.setdefault("complete", False)
             entry.setdefault("interrupted_by", signal_of(exc).name)
-            self.entries.append(entry)
             raise
-        self.entries.append(entry)
+        finally:
+            self.entries.append(entry)
 
     def _track(self, video: Path, name: str, entry: dict):
-        """:func:`candidefit.photo.tracking.track_video` of one video."""
-        from candidefit.photo.live import open_source
+        """:func:`candidefit.photo.tracking.track_video` of one video; live (``--source``, no
+        ``--json``) one line per frame instead of the bar."""
+        from candidefit.photo.live import open_source, pose_line
         from candidefit.photo.tracking import track_video
 
+        names = self.model.animation_unit_names
+        live = self.source is not None and not self.json_out
         with ProgressBar("tracking", "frames", decimals=2) as bar:
             return track_video(video, self.detector, self.output, model=self.model, options=self.options,
                                track=replace(self.track, name=name, manifest=dict(entry)),  # video, notes
-                               progress=bar if self.progress else None, on_frame=self._on_frame(),
-                               frames=None if self.source is None else open_source(self.source))
-
-    def _on_frame(self) -> Callable[[int, object], None] | None:
-        """The per-frame callback live (``--source``, no ``--json``): one line per frame instead of the bar."""
-        from candidefit.photo.live import pose_line
-
-        names = self.model.animation_unit_names
-        if self.source is None or self.json_out:
-            return None
-        return lambda index, face: stdout_line(pose_line(index, face, names))
+                               progress=bar if self.progress else None,
+                               on_frame=(lambda index, face: stdout_line(pose_line(index, face, names))) if live
+                               else None, frames=None if self.source is None else open_source(self.source))
 
     @staticmethod
     def _check(video: Path, res) -> None:
-        """The warning lines of a tracked video (the frames' sanity checks counted by code; of an
-        interrupted one, what it kept)."""
+        """The warning lines of a tracked video (or of what an interrupted one kept)."""
         from candidefit.photo.rows import frame_warnings
 
         by_code = frame_warnings(res.rows)
@@ -500,8 +467,7 @@ class _TrackJob(_Tally):
 
 
 def _track_entry(res) -> dict:
-    """A tracked video's summary as its manifest ``NAME_track.json`` has it: the files under
-    ``outputs`` (with ``files``, the listing, when the manifest was written)."""
+    """A tracked video's summary with the files of its manifest ``NAME_track.json``."""
     d = res.summary()
     files = d["outputs"]
     if files.get("json"):
@@ -563,14 +529,22 @@ def demo(
     if json_out:
         _print_json({"output": str(output), **job.used, "images": job.entries})
     elif job.fitted:  # no table when no photo was fitted (each one's error line says why)
-        _demo_table(job.fitted, f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}")
+        from candidefit.photo.live import ypr_text
+
+        rows = []
+        for path, res in job.fitted:
+            r = res.faces[0].result
+            rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(r, " / "),
+                         f"{r.diagnostics.reprojection_rmse_px:.2f}", str(r.diagnostics.e_flip),
+                         f"{res.timing['total']:.2f}"])
+        console().print(table(f"candidefit demo ({options.method}, {detection.detector_name}) -> {output}",
+                              ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))
         stdout_line(f"overlays and JSON in {output}/ (NAME_overlay.png, NAME.json)")
     job.finish(False, "images")
 
 
 def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
-    """The folder of ``demo``'s photos (``--images``, else :func:`find_demo_images`) and the
-    names of those of :data:`DEMO_IMAGES` in it (none: an error naming the folder)."""
+    """The folder of ``demo``'s photos and the names of those of :data:`DEMO_IMAGES` in it."""
     folder = images_dir if images_dir is not None else find_demo_images()
     given = "--images" if images_dir is not None else "CANDIDEFIT_SHARED"
     if not folder.exists():
@@ -581,15 +555,3 @@ def _demo_photos(images_dir: Path | None) -> tuple[Path, list[str]]:
     if not names:
         raise InputError(f"{given}: none of the demo photos {', '.join(DEMO_IMAGES)} is in the folder", folder)
     return folder, names
-
-
-def _demo_table(fitted: list, title: str) -> None:
-    """``demo``'s table of the fitted photos on stdout."""
-    from candidefit.photo.live import ypr_text
-
-    rows = []
-    for path, res in fitted:
-        d = res.faces[0].result.diagnostics
-        rows.append([Path(path).name, f"{len(res.faces)} of {res.n_detected}", ypr_text(res.faces[0].result, " / "),
-                     f"{d.reprojection_rmse_px:.2f}", str(d.e_flip), f"{res.timing['total']:.2f}"])
-    console().print(table(title, ["image", "faces", "yaw/pitch/roll (deg)", "rmse (px)", "e_flip", "time (s)"], rows))
