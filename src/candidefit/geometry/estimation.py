@@ -126,9 +126,14 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def affine_camera(X: np.ndarray, x: np.ndarray, w: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The (weighted) least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2) of checked
-    points: ``M`` (2, 3), ``X̄``, ``x̄``."""
+    points: ``M`` (2, 3), ``X̄``, ``x̄`` (unweighted, the head pose's: by the normal equations, a
+    third of the time of the SVD)."""
+    if w is None:
+        Xm, xm = X.mean(axis=0), x.mean(axis=0)
+        Xc = X - Xm
+        return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
     Xm, xm = np.average(X, axis=0, weights=w), np.average(x, axis=0, weights=w)
-    sw = np.ones((len(X), 1)) if w is None else np.sqrt(w)[:, None]
+    sw = np.sqrt(w)[:, None]
     At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)
     return At.T, Xm, xm
 
