@@ -6,10 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import typer
 
 from candidefit.cli.app import app
-from candidefit.devtools.cli_reference import render
+from candidefit.devtools.cli_reference import main, render
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 
@@ -53,3 +54,13 @@ def test_every_command_and_option_is_in_the_reference():
                       ("candidefit track", "--columns"), ("candidefit track", "--no-progress"),
                       ("candidefit model install", "--model")):
         assert opt in _option_names(sections[path]), (path, opt)
+
+
+@pytest.mark.parametrize(("argv", "status"), [(["--help"], 0), (["-o"], 2)])
+def test_an_option_is_no_file_to_write(argv, status, tmp_path, monkeypatch, capsys):
+    """``cli_reference --help`` prints the usage and writes nothing (it once wrote a file named
+    ``--help``); another option is exit 2."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == status
+    assert "usage:" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())

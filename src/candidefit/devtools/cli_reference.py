@@ -102,8 +102,12 @@ def render() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Write the reference to the file given (or print it); exit status 0."""
+    """Write the reference to the file given (or print it); 0, or 2 for an option (it is no file)."""
     args = sys.argv[1:] if argv is None else argv
+    if args and args[0].startswith("-"):
+        print("usage: python -m candidefit.devtools.cli_reference [FILE]  (FILE: e.g. docs/cli.md)",
+              file=sys.stderr)
+        return 0 if args[0] in ("-h", "--help") else 2
     text = render()
     if args:
         Path(args[0]).write_text(text, encoding="utf-8")
