@@ -453,6 +453,42 @@ def test_projection_kernels_are_the_homogeneous_formula():
         np.testing.assert_allclose(Jp[:, :, k], fd, rtol=1e-6, atol=1e-8)
 
 
+def test_orthographic_pose_is_the_affine_camera_rounded_and_its_jacobian():
+    """The head pose's kernel against the plain formulas: the singular values of the centred
+    points, the least-squares affine camera rounded by its SVD (depth column scaled), ``t`` and
+    the covariance of the residuals' Jacobian by central differences in the rotation increment."""
+    from candidefit.geometry.rotations import rotation_matrix
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(30, 3))
+    x = X @ rng.normal(size=(3, 2)) + rng.normal(0, 0.05, (30, 2)) + [300.0, 200.0]
+    scales = np.array([1.0, 1.02, 0.98])
+    sX, sx, Rs, sv, t, s, cov = GK.orthographic_pose(X, x, scales, 1e-6)
+    Xc, xc = X - X.mean(0), x - x.mean(0)
+    np.testing.assert_allclose(sX, np.linalg.svd(Xc, compute_uv=False), rtol=1e-10)
+    np.testing.assert_allclose(sx, np.linalg.svd(xc, compute_uv=False), rtol=1e-10)
+    M = np.linalg.lstsq(Xc, xc, rcond=None)[0].T
+    for k, scale in enumerate(scales):
+        U, sk, Vt = np.linalg.svd(M / [1.0, 1.0, scale], full_matrices=False)
+        np.testing.assert_allclose(Rs[k, :2], U @ Vt, atol=1e-10)
+        np.testing.assert_allclose(Rs[k, 2], np.cross(*(U @ Vt)), atol=1e-10)
+        np.testing.assert_allclose(sv[k], sk, rtol=1e-10)
+    assert s == pytest.approx(sv[0].mean(), rel=1e-14)
+    np.testing.assert_allclose(t, x.mean(0) - s * Rs[0, :2] @ X.mean(0), rtol=1e-12)
+
+    def residuals(q):  # [δ, s, t] -> the 2N residuals of s R[:2] exp([δ]x) X + t - x
+        return (q[3] * X @ (rotation_matrix(q[:3]) @ Rs[0]).T[:, :2] + q[4:] - x).ravel()
+
+    q0 = np.r_[0.0, 0.0, 0.0, s, t]
+    h = 1e-6
+    J = np.stack([(residuals(q0 + h * e) - residuals(q0 - h * e)) / (2 * h) for e in np.eye(6)], axis=1)
+    r = residuals(q0)
+    expected = (r @ r / (len(r) - 6)) * np.linalg.inv(J.T @ J)
+    np.testing.assert_allclose(cov, expected, rtol=1e-5, atol=1e-6 * np.abs(expected).max())
+    planar = GK.orthographic_pose(X * [1.0, 1.0, 0.0], x, scales, 1e-6)  # degenerate: spread only
+    assert planar[0][2] < 1e-6 * planar[0][0] and np.isnan(planar[5])
+
+
 def test_dlt_is_the_svd_null_vector():
     """The compiled normalised DLT against the plain one: normalise, the right singular vector of
     the smallest singular value (NumPy's SVD), denormalise, |P[2, :3]| = 1, det > 0; and it

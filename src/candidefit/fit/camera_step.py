@@ -149,9 +149,10 @@ class FitPose:
     anisotropy: float | None = None
 
     @classmethod
-    def of(cls, camera: PinholeCamera, standard_errors: Any = None, anisotropy: float | None = None) -> FitPose:
-        """The pose of ``camera``, its angles in the head frame."""
-        yaw, pitch, roll = (float(v) for v in head_angles(camera.R))
+    def of(cls, camera: PinholeCamera, standard_errors: Any = None, anisotropy: float | None = None,
+           angles: Any = None) -> FitPose:
+        """The pose of ``camera``, its ``angles`` in the head frame (None: computed from ``camera.R``)."""
+        yaw, pitch, roll = (float(v) for v in (head_angles(camera.R) if angles is None else angles))
         se = None if standard_errors is None else tuple(float(v) for v in standard_errors)
         return cls(camera, yaw, pitch, roll, se, None if anisotropy is None else float(anisotropy))  # type: ignore[arg-type]
 
@@ -212,7 +213,7 @@ def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, s
                       f"{depth:.3g} model units; the neutral face's feature points span about 0.5): {exc}")
     if not (np.all(np.isfinite(pose.standard_errors)) and np.all(np.isfinite(pose.camera.t))):
         return None, f"the scaled-orthographic pose of the {len(X)} rigid model points is not finite"
-    return FitPose.of(pose.camera, pose.standard_errors, pose.anisotropy), None
+    return FitPose.of(pose.camera, pose.standard_errors, pose.anisotropy, pose.angles), None
 
 
 def head_pose(result: FitResult) -> tuple[FitPose | None, tuple[FitWarning, ...]]:

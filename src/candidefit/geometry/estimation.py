@@ -68,13 +68,18 @@ def _check_spread(X: np.ndarray, x: np.ndarray, w: np.ndarray | None, what: str)
             C = Y - Y.mean(axis=0)
         else:
             C = (Y - np.average(Y, axis=0, weights=w[used])) * np.sqrt(w[used])[:, None]
-        s = np.linalg.svd(C, compute_uv=False)
-        if s[0] <= 1e-12 * max(1.0, np.abs(Y).max()):
-            raise InputError(f"{what}: all {kind} coincide")
-        if s[1] < _COPLANAR_TOL * s[0]:
-            raise InputError(f"{what}: the {kind} are collinear (degenerate configuration)")
-        if Y.shape[1] == 3 and s[2] < _COPLANAR_TOL * s[0]:
-            raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
+        check_spread_values(np.linalg.svd(C, compute_uv=False), float(np.abs(Y).max()), kind, what)
+
+
+def check_spread_values(s: np.ndarray, magnitude: float, kind: str, what: str) -> None:
+    """Raise InputError when the singular values ``s`` (descending) of centred points of largest
+    coordinate ``magnitude`` say they coincide, are collinear or (3D) coplanar (:func:`_check_spread`)."""
+    if s[0] <= 1e-12 * max(1.0, magnitude):
+        raise InputError(f"{what}: all {kind} coincide")
+    if s[1] < _COPLANAR_TOL * s[0]:
+        raise InputError(f"{what}: the {kind} are collinear (degenerate configuration)")
+    if len(s) == 3 and s[2] < _COPLANAR_TOL * s[0]:
+        raise InputError(f"{what}: the 3D points are coplanar (degenerate configuration)")
 
 
 def estimate_projective_dlt(X: Any, x: Any, weights: Any = None, validate: bool = True) -> np.ndarray:
@@ -120,18 +125,14 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``M``'s singular values (..., 2); one stacked SVD."""
     U, sv, Vt = np.linalg.svd(M, full_matrices=False)
     R2 = U @ Vt
-    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
+    u, v = R2[..., 0, :], R2[..., 1, :]
+    third = u[..., [1, 2, 0]] * v[..., [2, 0, 1]] - u[..., [2, 0, 1]] * v[..., [1, 2, 0]]  # u × v (np.cross: 2× slower)
+    return np.concatenate([R2, third[..., None, :]], axis=-2), sv
 
 
-def affine_camera(X: np.ndarray, x: np.ndarray, w: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The (weighted) least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2) of checked
-    points: ``M`` (2, 3), ``X̄``, ``x̄`` (unweighted, the head pose's: by the normal equations, a
-    third of the time of the SVD)."""
-    if w is None:
-        Xm, xm = X.mean(axis=0), x.mean(axis=0)
-        Xc = X - Xm
-        return np.linalg.solve(Xc.T @ Xc, Xc.T @ (x - xm)).T, Xm, xm
+def affine_camera(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weighted least-squares affine camera ``x ≈ M (X − X̄) + x̄`` (H&Z Alg. 7.2) of checked
+    points: ``M`` (2, 3), ``X̄``, ``x̄`` (the head pose's, unweighted: its kernel ``orthographic_pose``)."""
     Xm, xm = np.average(X, axis=0, weights=w), np.average(x, axis=0, weights=w)
     sw = np.sqrt(w)[:, None]
     At, *_ = np.linalg.lstsq((X - Xm) * sw, (x - xm) * sw, rcond=None)

@@ -12,8 +12,9 @@ from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
 from candidefit.geometry.cameras import PinholeCamera
-from candidefit.geometry.estimation import _check_spread, _rotations_of_rows, affine_camera
-from candidefit.geometry.rotations import euler_from_rotation, skew, yaw_pitch_roll
+from candidefit.geometry.estimation import _COPLANAR_TOL, check_spread_values
+from candidefit.geometry.kernels import orthographic_pose
+from candidefit.geometry.rotations import _GIMBAL_DEG, euler_from_rotation, skew, yaw_pitch_roll
 
 __all__ = ["HeadPose", "frame_angles", "head_pose"]
 
@@ -22,11 +23,12 @@ _DEPTH_STEP = 0.02  # relative, the central differences of the angles in the dep
 
 
 class HeadPose(NamedTuple):
-    """A pose: its pinhole camera (model to camera), the standard errors (degrees) of the yaw/pitch/roll
-    of ``camera.R @ frame`` (:func:`frame_angles`) and the anisotropy ``σ₁/σ₂`` of the affine camera
-    the pose rounds (1: a rigid turn explains the points)."""
+    """A pose: its pinhole camera (model to camera), the yaw/pitch/roll of ``camera.R @ frame``
+    (degrees, :func:`frame_angles`), their standard errors (degrees) and the anisotropy ``σ₁/σ₂``
+    of the affine camera the pose rounds (1: a rigid turn explains the points)."""
 
     camera: PinholeCamera
+    angles: tuple[float, float, float]
     standard_errors: np.ndarray
     anisotropy: float
 
@@ -41,39 +43,26 @@ def frame_angles(R: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return np.array(euler_from_rotation(np.asarray(R, dtype=float) @ frame))
 
 
-def _jacobian(R: np.ndarray, s: float, X: np.ndarray) -> np.ndarray:
-    """``d r / d [δ, s, t]`` (2N, 6) of the residuals at ``exp([δ]_x) R``."""
-    Y = X @ R.T
-    n = len(X)
-    J = np.zeros((n, 2, 6))
-    J[:, :, :3] = -s * skew(Y)[:, :2, :]  # d (δ × Y)_{xy} / d δ = -[Y]_x rows x, y
-    J[:, :, 3] = Y[:, :2]
-    J[:, 0, 4] = 1.0
-    J[:, 1, 5] = 1.0
-    return J.reshape(2 * n, 6)
-
-
 #: first-order rotation increments ``I + [±h e_i]_x`` (their second-order terms cancel in central differences)
 _STEPS = np.eye(3) + skew(np.vstack([_EULER_STEP * np.eye(3), -_EULER_STEP * np.eye(3)]))
 #: the affine camera of the points, and of the points with their depth scaled by ``1 ± h``
-_DEPTH_SCALES = np.array([[[1.0, 1.0, 1.0]], [[1.0, 1.0, 1.0 + _DEPTH_STEP]], [[1.0, 1.0, 1.0 - _DEPTH_STEP]]])
+_DEPTH_SCALES = np.array([1.0, 1.0 + _DEPTH_STEP, 1.0 - _DEPTH_STEP])
 
 
-def _angle_jacobians(Rs: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``d (yaw, pitch, roll) / d δ`` (3, 3) of ``exp([δ]_x) Rs[0] @ frame`` (degrees per radian) and
-    ``d (yaw, pitch, roll) / d k`` (3,) of the depth scale ``k`` (``Rs[1:]``: the poses at ``k = 1 ± h``),
-    by central differences (one vectorised Euler conversion)."""
-    ang = yaw_pitch_roll(np.concatenate([_STEPS @ (Rs[0] @ frame), Rs[1:] @ frame]))  # (8, 3)
-    diff = (np.concatenate([ang[:3] - ang[3:6], ang[6:7] - ang[7:8]]) + 180.0) % 360.0 - 180.0  # (4, 3)
-    return diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
+def _angles(Rs: np.ndarray, frame: np.ndarray) -> tuple[tuple, np.ndarray, np.ndarray]:
+    """The yaw, pitch, roll of ``B = Rs[0] @ frame``, their derivatives ``d / d δ`` (3, 3) at
+    ``exp([δ]_x) B`` (degrees per radian) and ``d / d k`` (3,) in the depth scale ``k`` (``Rs[1:]``:
+    the poses at ``k = 1 ± h``), by central differences (one vectorised Euler conversion)."""
+    B = Rs[0] @ frame
+    ang = yaw_pitch_roll(np.concatenate([B[None], _STEPS @ B, Rs[1:] @ frame]))  # (9, 3)
+    diff = (np.concatenate([ang[1:4] - ang[4:7], ang[7:8] - ang[8:9]]) + 180.0) % 360.0 - 180.0  # (4, 3)
+    angles = euler_from_rotation(B, validate=False) if abs(ang[0, 1]) > _GIMBAL_DEG else tuple(ang[0].tolist())
+    return angles, diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
 
 
-def _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd) -> np.ndarray:
-    """The standard errors of the angles of ``Rs[0] @ frame`` (:func:`head_pose`)."""
-    r = (s * X @ Rs[0][:2].T + t - x).ravel()
-    J = _jacobian(Rs[0], s, X)
-    cov = (r @ r / max(len(r) - 6, 1)) * np.linalg.inv(J.T @ J)
-    A, dk = _angle_jacobians(Rs, frame)
+def _standard_errors(A, dk, cov, se_factor, se_floor_deg, depth_sd) -> np.ndarray:
+    """The standard errors of the angles (:func:`head_pose`) of derivatives ``A``, ``dk``
+    (:func:`_angles`) from the covariance ``cov`` (6, 6) of the rotation increment, scale and shift."""
     var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
     return np.sqrt(var)
 
@@ -109,24 +98,31 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
 
     >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]])
     >>> pose = head_pose(X, 100 * X[:, :2] * [1, -1] + [320, 240], 500.0, (319.5, 239.5))
-    >>> frame_angles(pose.camera.R, np.eye(3)).round(6) + 0.0, round(float(pose.camera.t[2]), 6)
+    >>> np.round(pose.angles, 6) + 0.0, round(float(pose.camera.t[2]), 6)
     (array([0., 0., 0.]), 5.0)
+    >>> np.allclose(frame_angles(pose.camera.R, np.eye(3)), pose.angles)
+    True
     """
     X = np.asarray(X, dtype=float)
     x = np.asarray(x, dtype=float)
     what = "head pose"
+    if X.ndim != 2 or X.shape[1:] != (3,) or x.shape != (len(X), 2):
+        raise InputError(f"{what}: points of shape (N, 3) and (N, 2) are needed, got {X.shape} and {x.shape}")
     if len(X) < 4:
         raise InputError(f"{what}: {len(X)} rigid model points, at least 4 are needed")
-    _check_spread(X, x, None, what)
-    M, Xm, xm = affine_camera(X, x)
-    Rs, sv = _rotations_of_rows(M / _DEPTH_SCALES)
-    R, s = Rs[0], float(sv[0].mean())
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(x))):
+        raise InputError(f"{what}: the points contain NaN or infinite values")
+    sX, sx, Rs, sv, t, s, cov = orthographic_pose(np.ascontiguousarray(X), np.ascontiguousarray(x),
+                                                  _DEPTH_SCALES, _COPLANAR_TOL)
+    check_spread_values(sX, float(np.abs(X).max()), "3D points", what)
+    check_spread_values(sx, float(np.abs(x).max()), "image points", what)
+    R = Rs[0]
     aniso = float(sv[0, 0] / sv[0, 1]) if sv[0, 1] > 0 else math.inf
-    t = xm - s * R[:2] @ Xm
     frame = np.eye(3) if frame is None else np.asarray(frame, dtype=float)
-    se = _standard_errors(Rs, s, t, X, x, frame, se_factor, se_floor_deg, depth_sd)
+    angles, A, dk = _angles(Rs, frame)
+    se = _standard_errors(A, dk, cov, se_factor, se_floor_deg, depth_sd)
     c = np.asarray(principal_point, dtype=float)
-    rvec = Rotation.from_matrix(R).as_rotvec()  # R is orthonormal by construction
+    rvec = Rotation.from_matrix(R, assume_valid=True).as_rotvec()  # R is orthonormal by construction
     camera = PinholeCamera(rvec, np.array([*(t - c) / s, focal_length / s]),
                            float(focal_length), c)
-    return HeadPose(camera, se, aniso)
+    return HeadPose(camera, angles, se, aniso)

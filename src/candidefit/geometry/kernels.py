@@ -1,5 +1,6 @@
 """Compiled kernels (numba) of the projective camera: projection, its Jacobians, the normalised
-DLT's system and null vector, and the package's one Cholesky factorisation (their callers check
+DLT's system and null vector, the scaled-orthographic head pose, and the package's one Cholesky
+factorisation (their callers check
 the input; cached on disk, ``cache=True``; tests/test_kernels.py checks each against its plain formula).
 """
 
@@ -12,7 +13,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["project_points", "linearize_points", "dlt_system", "dlt_null_vector", "dlt_denormalised",
-           "cholesky_factor", "cholesky_solve", "interruptible"]
+           "orthographic_pose", "cholesky_factor", "cholesky_solve", "interruptible"]
 
 
 def _interruption_in(exc: BaseException) -> KeyboardInterrupt | None:
@@ -306,3 +307,63 @@ def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt
             depth += X[i, 0] * P[2, 0] + X[i, 1] * P[2, 1] + X[i, 2] * P[2, 2] + P[2, 3]
         sign = -1.0 if depth < 0 else 1.0
     return P * sign
+
+
+@interruptible
+@njit(cache=True, nogil=True, error_model="numpy")
+def orthographic_pose(X, x, depth_scales, tol):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The scaled-orthographic pose of points X (N, 3) seen at x (N, 2) (docs/estimator.md, "Head
+    pose"): the singular values of the centred X (3,) and x (2,) (if the smallest is below ``tol``
+    times the largest, only they: the rest is NaN); the least-squares affine camera
+    ``x − x̄ ≈ M (X − X̄)`` (H&Z Alg. 7.2, normal equations) with its depth column divided by each
+    of ``depth_scales`` (K,), rounded to rotations ``Rs`` (K, 3, 3; rows 1-2 ``U Vᵀ``, row 3
+    their cross product) with singular values ``sv`` (K, 2); at ``Rs[0]``, ``s = mean(sv[0])``:
+    ``t = x̄ − s R[:2] X̄`` and the covariance ``σ² (JᵀJ)⁻¹`` (6, 6) of ``[δ, s, t]`` in the
+    residuals ``s R[:2] exp([δ]ₓ) R X + t − x`` at ``δ = 0`` (``σ²`` their variance, 2N − 6 degrees
+    of freedom)."""
+    n = X.shape[0]
+    Xm = np.zeros(3)
+    xm = np.zeros(2)
+    for i in range(n):
+        Xm += X[i]
+        xm += x[i]
+    Xm /= n
+    xm /= n
+    Xc = X - Xm
+    xc = x - xm
+    sX = np.sqrt(np.maximum(np.linalg.eigvalsh(Xc.T @ Xc)[::-1], 0.0))
+    sx = np.sqrt(np.maximum(np.linalg.eigvalsh(xc.T @ xc)[::-1], 0.0))
+    k_n = depth_scales.shape[0]
+    Rs = np.full((k_n, 3, 3), np.nan)
+    sv = np.full((k_n, 2), np.nan)
+    if not (sX[2] > tol * sX[0] and sx[1] > tol * sx[0]):  # degenerate: the caller says which
+        return sX, sx, Rs, sv, np.full(2, np.nan), np.nan, np.full((6, 6), np.nan)
+    M = np.linalg.solve(Xc.T @ Xc, Xc.T @ xc).T
+    for k in range(k_n):
+        Mk = M.copy()
+        Mk[:, 2] /= depth_scales[k]
+        U, sk, Vt = np.linalg.svd(Mk, full_matrices=False)
+        R2 = U @ Vt
+        Rs[k, :2] = R2
+        Rs[k, 2, 0] = R2[0, 1] * R2[1, 2] - R2[0, 2] * R2[1, 1]
+        Rs[k, 2, 1] = R2[0, 2] * R2[1, 0] - R2[0, 0] * R2[1, 2]
+        Rs[k, 2, 2] = R2[0, 0] * R2[1, 1] - R2[0, 1] * R2[1, 0]
+        sv[k] = sk
+    R = Rs[0]
+    s = 0.5 * (sv[0, 0] + sv[0, 1])
+    t = xm - s * (R[:2] @ Xm)
+    JtJ = np.zeros((6, 6))
+    jx = np.zeros(6)
+    jy = np.zeros(6)
+    rss = 0.0
+    for i in range(n):
+        Y = R @ X[i]
+        rx = s * Y[0] + t[0] - x[i, 0]
+        ry = s * Y[1] + t[1] - x[i, 1]
+        rss += rx * rx + ry * ry
+        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = 0.0, s * Y[2], -s * Y[1], Y[0], 1.0, 0.0  # −s [Y]ₓ row x
+        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -s * Y[2], 0.0, s * Y[0], Y[1], 0.0, 1.0  # −s [Y]ₓ row y
+        for a in range(6):
+            for b in range(6):
+                JtJ[a, b] += jx[a] * jx[b] + jy[a] * jy[b]
+    return sX, sx, Rs, sv, t, s, (rss / max(2 * n - 6, 1)) * np.linalg.inv(JtJ)

@@ -179,11 +179,11 @@ def yaw_pitch_roll(R: np.ndarray) -> np.ndarray:
     return np.degrees(np.stack([yaw, pitch, roll], axis=-1)) + 0.0  # no -0.0
 
 
-def euler_from_rotation(R: Any) -> tuple:
+def euler_from_rotation(R: Any, validate: bool = True) -> tuple:
     """Head pose ``(yaw, pitch, roll)`` in degrees (floats, or arrays for a batch) of model-to-camera
     rotations (inverse of :func:`rotation_from_euler`): yaw and roll in (-180, 180], pitch in
-    [-90, 90] (at ±90, gimbal lock, roll is 0)."""
-    R = _check_rotation(R)
+    [-90, 90] (at ±90, gimbal lock, roll is 0). ``validate=False``: ``R`` is known to be rotations."""
+    R = _check_rotation(R) if validate else R
     ang = yaw_pitch_roll(R)
     locked = np.abs(ang[..., 1]) > _GIMBAL_DEG  # the closed form loses roll there: SciPy's conversion
     if np.any(locked):
