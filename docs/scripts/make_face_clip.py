@@ -1,7 +1,7 @@
 """Write a 640x480 test clip of one face moving: ``../shared/images/obama.jpg`` cropped around the
 face, then shifted, scaled and turned in the image plane a little more every frame (a smooth
-loop), for ``candidefit bench video`` and ``track --detector mediapipe`` (no video ships in
-../shared).
+loop), for ``candidefit bench video`` and ``track --detector mediapipe``: one face, smooth motion
+and a known frame count (the clips in ../shared/videos are real recordings).
 
     .venv/bin/python docs/scripts/make_face_clip.py OUT.mp4 [--frames 300] [--fps 30]
 """
