@@ -177,10 +177,13 @@ class FitPose:
 
     @classmethod
     def from_dict(cls, d: dict) -> FitPose:
-        """The pose of a :meth:`to_dict` output (None in JSON is NaN)."""
+        """The pose of a :meth:`to_dict` output (None in JSON is NaN; the angles as written, else
+        from the camera)."""
         se = d.get("standard_errors")
         se = None if se is None else [math.nan if se[k] is None else se[k] for k in ("yaw", "pitch", "roll")]
-        return cls.of(PinholeCamera.from_dict(d), se, d.get("anisotropy"))
+        angles = [d.get(k) for k in ("yaw", "pitch", "roll")]
+        return cls.of(PinholeCamera.from_dict(d), se, d.get("anisotropy"),
+                      None if None in angles else angles)
 
 
 def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, str | None]:
