@@ -178,8 +178,9 @@ def _overlay_names(photos: list[str], warn: Callable[[str], None] | None) -> tup
     return tuple(name for name, _ in names)
 
 
-def _landmark_unit(source: str, slug: str, config: BatchConfig) -> LandmarkFile:
-    """The unit of a landmark file, checked here (readable; a photo beside it or ``image_size``)."""
+def _landmark_unit(source: str, slug: str, config: BatchConfig, warn: Callable[[str], None]) -> LandmarkFile:
+    """The unit of a landmark file, checked here (readable; a photo beside it or ``image_size``), its
+    overlay set named as ``fit`` names it."""
     from candidefit.io.landmarks import read_landmarks
 
     read_landmarks(source)
@@ -187,7 +188,8 @@ def _landmark_unit(source: str, slug: str, config: BatchConfig) -> LandmarkFile:
     if image is None and config.image_size is None:
         raise InputError("no photo of the same name beside the landmark file, and no image size given "
                          "(image_size)", source)
-    return LandmarkFile(slug, source, 0, image=image, image_size=config.image_size, scheme=config.scheme)
+    name = _overlay_names([source], warn if config.overlays and image is not None else None)[0]
+    return LandmarkFile(slug, source, 0, image=image, image_size=config.image_size, scheme=config.scheme, name=name)
 
 
 def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
@@ -219,11 +221,12 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
     if suffix == ".csv":
         return _muct_units(source, config, warn)
     if suffix in LANDMARK_SUFFIXES:
-        return [_landmark_unit(source, slug, config)]
+        return [_landmark_unit(source, slug, config, warn)]
     if suffix in VIDEO_SUFFIXES:
         return _video_units(source, config)
     if suffix in IMAGE_SUFFIXES:
-        return [PhotoChunk(slug, source, 0, files=(source,))]
+        names = _overlay_names([source], warn if config.overlays else None)
+        return [PhotoChunk(slug, source, 0, files=(source,), names=names)]
     raise InputError("not a photo, video, landmark file (.pts, .json) or MUCT table (.csv) by its extension "
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 

@@ -243,7 +243,8 @@ def _image_rows(unit: WorkUnit, state, k0: int, fit, item: str | None, frame: in
 
 @dataclass(frozen=True)
 class PhotoChunk(WorkUnit):
-    """Photos, each detected and fitted; ``names``: their overlay sets' names (default the stems)."""
+    """Photos, each detected and fitted; ``names``: their overlay sets' names (one per photo, planned
+    by :func:`candidefit.batch.plan.plan_units`; needed with ``overlays``)."""
 
     files: tuple[str, ...] = ()
     names: tuple[str, ...] = ()
@@ -266,7 +267,7 @@ class PhotoChunk(WorkUnit):
         def rows_of(k: int, fit) -> list[dict[str, Any]]:
             rows = _image_rows(self, state, len(out), fit, self.files[k])
             if config.overlays and fit.faces:
-                state.write_overlay(fit, config, self, self.names[k] if self.names else None, self.files[k])
+                state.write_overlay(fit, config, self, self.names[k])
             return rows
 
         for path, rows in fit_each(self.files, detector, rows_of, model=state.model, options=config.options,
@@ -280,11 +281,13 @@ class PhotoChunk(WorkUnit):
 
 @dataclass(frozen=True)
 class LandmarkFile(WorkUnit):
-    """One face's landmark file with its photo beside it or the given image size."""
+    """One face's landmark file with its photo beside it or the given image size; ``name``: its overlay
+    set's name (planned; needed with ``overlays`` and a photo)."""
 
     image: str | None = None
     image_size: tuple[int, int] | None = None
     scheme: str = "ibug68"
+    name: str = ""
 
     def rows(self, state, config) -> list[dict[str, Any]]:
         from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
@@ -298,7 +301,7 @@ class LandmarkFile(WorkUnit):
                             search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
             rows = _image_rows(self, state, 0, fit, self.image or self.source)
             if config.overlays and fit.faces and self.image is not None:
-                state.write_overlay(fit, config, self, None, self.source)
+                state.write_overlay(fit, config, self, self.name)
             return rows
         except Exception as exc:  # noqa: BLE001 - recorded against this input
             return [face_row(state.model, self._base(0, item=self.image), error=error_message(exc))]

@@ -122,12 +122,14 @@ class WorkerState:
             self._detectors[spec] = spec.make()
         return self._detectors[spec]
 
-    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str | None, path: str) -> None:
-        """A photo's overlay, JSON and meshes in ``OUT/_overlays/INPUT/NAME*``."""
-        from candidefit.photo.outputs import output_name, write_outputs
+    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str) -> None:
+        """A photo's overlay, JSON and meshes in ``OUT/_overlays/INPUT/NAME*`` (``name``: the one the
+        plan gave it, distinct within the input; ValueError for none)."""
+        from candidefit.photo.outputs import write_outputs
 
-        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=name or output_name(Path(path).stem)[0],
-                      model=self.model)
+        if not name:
+            raise ValueError("an overlay set without a planned name")
+        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=name, model=self.model)
 
 
 def _state(model) -> WorkerState:
