@@ -20,6 +20,37 @@ def dask_env():
         pytest.importorskip(module)
 
 
+@pytest.fixture
+def in_process(dask_env, monkeypatch):
+    """``batch`` with its units fitted in this process instead of on a cluster (only the Dask part
+    replaced, as in test_batch_safety.py). Returns the list of units fitted."""
+    import candidefit.batch.runner as runner
+    from candidefit.batch.work import run_unit
+    from candidefit.util.atomic import write_file
+
+    fitted: list = []
+
+    def run_units(job, todo, summary, done, total):
+        for u in todo:
+            write_file(job.out / u.key, run_unit(u, job.config, job.model))
+            fitted.append(u)
+        return done
+
+    monkeypatch.setattr(runner, "_run_units", run_units)
+    return fitted
+
+
+def _warnings(err: str) -> list[str]:
+    assert "Traceback" not in err, err
+    return [line.removeprefix("candidefit: warning: ") for line in err.splitlines()
+            if line.startswith("candidefit: warning: ")]
+
+
+def _errors(err: str) -> list[str]:
+    return [line.removeprefix("candidefit: error: ") for line in err.splitlines()
+            if line.startswith("candidefit: error: ")]
+
+
 def _main(capsys, *args: str) -> tuple[int, str, str]:
     """``candidefit batch ARGS`` in this process: the exit status, stdout and stderr."""
     from candidefit.cli.app import main
@@ -64,3 +95,39 @@ def test_a_photo_or_landmark_file_given_alone_has_its_overlay_name_planned(tmp_p
                                                                     BatchConfig(out=str(out), overlays=True))
     assert row["error"] == "internal error (ValueError): an overlay set without a planned name"
     assert not (out / "_overlays" / "y").exists()
+
+
+# ------------------------------------------------------------------ 2. refuse first, then warn
+
+
+@pytest.mark.slow
+def test_the_plans_warnings_come_after_a_refusal_and_overlay_ones_only_for_units_fitted(in_process, shared_dir,
+                                                                                        tmp_path, capsys):
+    """A folder of ``x.jpg``, ``x.png`` and ``notes.txt`` with ``--overlays``: its two warnings (the file
+    skipped, the overlay set renamed ``x-2``) are said by a run that fits; a run then refused (other
+    settings, ``-o`` a file) says its one error line and no warning; a resume with nothing to fit
+    writes no overlay, and says no overlay warning (the skipped file's still)."""
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    for name in ("x.jpg", "x.png"):
+        shutil.copy(shared_dir / "images" / "einstein.jpg", folder / name)
+    (folder / "notes.txt").write_text("mine")
+    out = tmp_path / "out"
+    args = (str(folder), "-o", str(out), "--overlays", "--no-progress")
+    skipped = f"{folder}: skipped 1 file (not a photo or video by its extension, or candidefit's NAME_overlay.png): " \
+              "notes.txt"
+    renamed = f"{folder / 'x.png'}: overlay outputs named x-2 (an earlier input has the name x)"
+    rc, _, err = _main(capsys, *args)
+    assert rc == 0 and _warnings(err) == [skipped, renamed] and len(in_process) == 2, err
+    assert sorted(p.name for p in out.glob("_overlays/*/*_overlay.png")) == ["x-2_overlay.png", "x_overlay.png"]
+
+    rc, _, err = _main(capsys, *args, "--every", "2")
+    assert rc == 2 and _warnings(err) == [], err
+    assert _errors(err) == [f"{out}: holds a batch made with other settings (every 1 there, 2 now); use another "
+                            "output folder, the same settings, or start again with --restart"]
+    (tmp_path / "file").write_text("")
+    rc, _, err = _main(capsys, str(folder), "-o", str(tmp_path / "file"), "--overlays", "--no-progress")
+    assert rc == 2 and _warnings(err) == [] and _errors(err) == [f"{tmp_path / 'file'}: is not a folder"], err
+
+    rc, _, err = _main(capsys, *args)
+    assert rc == 0 and _warnings(err) == [skipped] and len(in_process) == 2, err

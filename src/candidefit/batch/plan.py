@@ -167,18 +167,22 @@ def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
     return out
 
 
-def _overlay_names(photos: list[str], warn: Callable[[str], None] | None) -> tuple[str, ...]:
-    """The distinct overlay set names of a folder's photos (as ``fit``'s), each change said by ``warn``."""
+#: Says a photo's overlay renaming: ``(the file, the warning line)``.
+OverlayNote = Callable[[str, str], None]
+
+
+def _overlay_names(photos: list[str], note: OverlayNote | None) -> tuple[str, ...]:
+    """The distinct overlay set names of a folder's photos (as ``fit``'s), each change said by ``note``."""
     from candidefit.photo.outputs import output_names
 
     names = output_names([Path(p).stem for p in photos])
-    for p, (_, note) in zip(photos, names, strict=True):
-        if note is not None and warn is not None:
-            warn(f"{p}: overlay {note}")
+    for p, (_, change) in zip(photos, names, strict=True):
+        if change is not None and note is not None:
+            note(p, f"{p}: overlay {change}")
     return tuple(name for name, _ in names)
 
 
-def _landmark_unit(source: str, slug: str, config: BatchConfig, warn: Callable[[str], None]) -> LandmarkFile:
+def _landmark_unit(source: str, slug: str, config: BatchConfig, note: OverlayNote | None) -> LandmarkFile:
     """The unit of a landmark file, checked here (readable; a photo beside it or ``image_size``), its
     overlay set named as ``fit`` names it."""
     from candidefit.io.landmarks import read_landmarks
@@ -188,12 +192,13 @@ def _landmark_unit(source: str, slug: str, config: BatchConfig, warn: Callable[[
     if image is None and config.image_size is None:
         raise InputError("no photo of the same name beside the landmark file, and no image size given "
                          "(image_size)", source)
-    name = _overlay_names([source], warn if config.overlays and image is not None else None)[0]
+    name = _overlay_names([source], note if image is not None else None)[0]
     return LandmarkFile(slug, source, 0, image=image, image_size=config.image_size, scheme=config.scheme, name=name)
 
 
-def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
-    """The units of one input argument."""
+def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None],
+               note: OverlayNote | None) -> list[WorkUnit]:
+    """The units of one input argument (``note``: its overlay renamings, None without overlays)."""
     path = Path(source)
     slug = input_slug(source)
     suffix = path.suffix.lower()
@@ -201,11 +206,11 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
         photos, videos, others = _folder_files(path, config.out)
         if not photos and not videos:
             raise InputError("no photo or video in the folder (or below it)", source)
-        note = skipped_files_line(source, others, "not a photo or video by its extension, or candidefit's "
-                                  "NAME_overlay.png")
-        if note is not None:
-            warn(note)
-        names = _overlay_names(photos, warn if config.overlays else None)
+        skipped = skipped_files_line(source, others, "not a photo or video by its extension, or candidefit's "
+                                     "NAME_overlay.png")
+        if skipped is not None:
+            warn(skipped)
+        names = _overlay_names(photos, note)
         n = min(PHOTOS_PER_CHUNK, max(1, len(photos) // 16))  # a small folder: a photo per unit, spread
         units: list[WorkUnit] = [PhotoChunk(slug, source, c, files=tuple(photos[k:k + n]), names=names[k:k + n])
                                  for c, k in enumerate(range(0, len(photos), n))]
@@ -221,22 +226,25 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None]) ->
     if suffix == ".csv":
         return _muct_units(source, config, warn)
     if suffix in LANDMARK_SUFFIXES:
-        return [_landmark_unit(source, slug, config, warn)]
+        return [_landmark_unit(source, slug, config, note)]
     if suffix in VIDEO_SUFFIXES:
         return _video_units(source, config)
     if suffix in IMAGE_SUFFIXES:
-        names = _overlay_names([source], warn if config.overlays else None)
+        names = _overlay_names([source], note)
         return [PhotoChunk(slug, source, 0, files=(source,), names=names)]
     raise InputError("not a photo, video, landmark file (.pts, .json) or MUCT table (.csv) by its extension "
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 
 
-def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None]) -> list[WorkUnit]:
+def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None],
+               overlay_note: OverlayNote | None = None) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
-    row records); InputError when no input is given."""
+    row records; ``overlay_note(file, line)``: with ``config.overlays``, each overlay set renamed,
+    default said by ``warn``); InputError when no input is given."""
     sources = [os.fspath(p) for p in inputs]
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")
+    note = (overlay_note or (lambda _file, line: warn(line))) if config.overlays else None
     units: list[WorkUnit] = []
     seen: set[str] = set()
     given: set[str] = set()
@@ -245,7 +253,7 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
             continue
         given.add(os.path.abspath(source))
         try:
-            planned = _one_input(source, config, warn)
+            planned = _one_input(source, config, warn, note)
         except InputError as exc:  # reported by the unit's error row (once), not warned about
             planned = [FailedInput(input_slug(source), source, 0, message=str(exc))]
         for u in planned:

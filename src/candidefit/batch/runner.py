@@ -256,7 +256,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
                          param="hooks")
     hooks = hooks if hooks is not None else BatchHooks()
     warn = hooks.warn or (lambda msg: warnings.warn(msg, stacklevel=3))
-    units = _planned(inputs, config, warn)  # nothing to fit: one error, before any folder or cluster
+    units, notes = _planned(inputs, config)  # nothing to fit: one error, before any folder or cluster
     if scheduler:
         check_scheduler(scheduler, SCHEDULER_TIMEOUT_S)  # before any folder is made
     out = Path(out)
@@ -271,7 +271,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     try:
         with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
             folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
-            _run_dataset(job, units, folders, resume, retry_failed, summary)
+            _run_dataset(job, units, notes, folders, (resume, retry_failed), summary)
     except KeyboardInterrupt as exc:
         with suppress(OSError):  # the workers have ended: their unfinished files go
             dataset.remove_stale(out)
@@ -333,10 +333,11 @@ class _Job:
     written: list[str] = field(default_factory=list)  # the partitions written by this run
 
 
-def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_failed: bool,
+def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tuple[bool, bool],
                  summary: BatchSummary) -> None:
-    """The run on the locked dataset: check it, plan against what it holds, fit what is missing."""
-    out = job.out
+    """The run on the locked dataset: check it, plan against what it holds, say the plan's ``notes``
+    (once nothing was refused), fit what is missing; ``flags``: ``(resume, retry_failed)``."""
+    out, (resume, retry_failed) = job.out, flags
     dataset.check_folder(out)  # nothing read through a link, written or removed (remove_dataset) below
     previous = dataset.load_manifest(out)
     dataset.check_owned(out, previous)
@@ -355,6 +356,7 @@ def _run_dataset(job: _Job, units, folders: list[str], resume: bool, retry_faile
     on_disk = dataset.done_keys(out)
     # retry_failed: also those on disk with an error row
     todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
+    notes.say(job.warn, todo)
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary.units, summary.units_run = len(manifest["units"]), len(todo)
@@ -386,20 +388,36 @@ def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bo
     return retried
 
 
-def _planned(inputs, config, warn) -> list:
-    """The units of ``inputs`` (warnings passed to ``warn``); InputError when none has anything to fit."""
-    notes: list[str] = []
-    units = plan_units(inputs, config, notes.append)
+@dataclass
+class _Notes:
+    """The plan's warnings, said once the run refused nothing: ``lines``, and ``overlays`` (file:
+    lines) of the units it fits only (a unit on disk writes no overlay)."""
+
+    lines: list[str] = field(default_factory=list)
+    overlays: dict[str, list[str]] = field(default_factory=dict)
+
+    def overlay(self, file: str, line: str) -> None:
+        self.overlays.setdefault(file, []).append(line)
+
+    def say(self, warn: Callable[[str], None], todo: Iterable) -> None:
+        for line in self.lines:
+            warn(line)
+        for line in dict.fromkeys(n for u in todo for f in unit_files(u) for n in self.overlays.get(f, ())):
+            warn(line)
+
+
+def _planned(inputs, config) -> tuple[list, _Notes]:
+    """The units of ``inputs`` and the plan's warnings; InputError when none has anything to fit."""
+    notes = _Notes()
+    units = plan_units(inputs, config, notes.lines.append, notes.overlay)
     if not any(u.fits for u in units):
-        problems = [e for u in units for e in u.planned_errors] + notes
+        problems = [e for u in units for e in u.planned_errors] + notes.lines
         raise InputError(problems[0] if len(problems) == 1 else
                          f"nothing to fit ({len(problems)} problems): " + "; ".join(problems))
     if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
         raise InputError("group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a usable "
                          "face", param="group")
-    for note in notes:
-        warn(note)
-    return units
+    return units, notes
 
 
 def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) -> None:
