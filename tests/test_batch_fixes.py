@@ -131,3 +131,33 @@ def test_the_plans_warnings_come_after_a_refusal_and_overlay_ones_only_for_units
 
     rc, _, err = _main(capsys, *args)
     assert rc == 0 and _warnings(err) == [skipped] and len(in_process) == 2, err
+
+
+# ------------------------------------------------------------------ 3. --json's failures in the command line's words
+
+
+def test_the_json_failures_name_flags_as_the_error_lines_do(in_process, shared_dir, tmp_path, capsys):
+    """``batch --json`` of a landmark file without a photo or --image-size, one of 478 points (the
+    scheme ibug68's 68) and a good one: exit 1; ``failed`` names ``--image-size`` and ``give --scheme
+    mediapipe478`` (not ``image_size``, ``scheme='mediapipe478'``), the very lines of stderr."""
+    import json
+
+    lone, many, good = (tmp_path / d for d in ("lone", "many", "good"))
+    for d in (lone, many, good):
+        d.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.pts", lone / "face.pts")
+    shutil.copy(shared_dir / "images" / "einstein.pts", good / "face.pts")
+    points = "\n".join(f"{100 + k % 30 * 7} {100 + k // 30 * 9}" for k in range(478))
+    (many / "face.pts").write_text(f"version: 1\nn_points: 478\n{{\n{points}\n}}\n")
+    for d in (many, good):
+        shutil.copy(shared_dir / "images" / "einstein.jpg", d / "face.jpg")
+    rc, out, err = _main(capsys, str(lone / "face.pts"), str(many / "face.pts"), str(good / "face.pts"),
+                         "-o", str(tmp_path / "out"), "--json", "--no-progress")
+    summary = json.loads(out)
+    assert rc == 1 and summary["faces"] == 1 and summary["failures"] == 2, err
+    assert summary["failed"] == [
+        f"{lone / 'face.pts'}: no photo of the same name beside the landmark file, and no image size given "
+        "(--image-size)",
+        f"{many / 'face.pts'}: 478 landmarks given, the scheme 'ibug68' has 68 points; for 478 points give --scheme "
+        "mediapipe478"]
+    assert _errors(err) == summary["failed"]

@@ -13,8 +13,8 @@ from candidefit.cli.common import (
     JsonOpt,
     ModelOpt,
     ProgressBar,
+    cli_message,
     error_line,
-    flagged,
     interruptible,
     stderr_line,
     stdout_line,
@@ -35,7 +35,7 @@ from candidefit.cli.options import (
     max_pixels_limit,
     shared_options,
 )
-from candidefit.errors import InputError
+from candidefit.errors import CandidefitError, InputError
 
 __all__ = ["batch"]
 
@@ -99,21 +99,28 @@ def batch(
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
                              video_chunk=video_chunk, max_pixels=max_px, group=group, overlays=overlays)
-        partial = (lambda s: _print_json(s.to_dict())) if json_out else None  # --json: one object, even then
+        partial = (lambda s: _print_json(_cli_words(s))) if json_out else None  # --json: one object, even then
         summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
                       resume=not restart, retry_failed=retry_failed, model=m,
                       hooks=BatchHooks(bar, stderr_line, warning_line, partial))
     _report(summary, json_out)
 
 
+def _cli_words(s) -> dict:
+    """The summary ``s`` as a dict, its ``failed`` lines in the command line's words (the rows keep the
+    library's: :func:`cli_message` names a flag where they name an argument)."""
+    return {**s.to_dict(), "failed": [cli_message(CandidefitError(line)) for line in s.failed]}
+
+
 def _report(s, json_out: bool) -> None:
     """The failures of a run (one line each), then its summary; exit 1 when some failed, 2 when all."""
-    for line in s.failed:
-        error_line(flagged(line))  # the rows keep the library's words
+    summary = _cli_words(s)
+    for line in summary["failed"]:
+        error_line(line)
     if s.failures > len(s.failed):
         error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
     if json_out:
-        _print_json(s.to_dict())
+        _print_json(summary)
     else:
         done = (f"nothing to do: {s.units} units already done" if s.units_run == 0 and s.complete else
                 f"{s.units_run} units, {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on "
