@@ -5,6 +5,7 @@ an input given twice said so, each row naming its overlay file."""
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -161,3 +162,56 @@ def test_the_json_failures_name_flags_as_the_error_lines_do(in_process, shared_d
         f"{many / 'face.pts'}: 478 landmarks given, the scheme 'ibug68' has 68 points; for 478 points give --scheme "
         "mediapipe478"]
     assert _errors(err) == summary["failed"]
+
+
+# ------------------------------------------------------------------ 4. an edited manifest refused
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in_process, shared_dir, tmp_path,
+                                                                             capsys):
+    """``_manifest.json`` records its own digest (``outputs.manifest_sha256``, the output sets'): one edited
+    to pass other settings (``every`` 2, its fingerprint) is refused by a resume, by --restart and by
+    ``batch.read`` with one line naming it, exit 2, nothing touched (it was trusted: nothing to do, the rows
+    of ``--every 1``); pretty-printed with its keys sorted it is the same manifest; one of an earlier release
+    (no ``outputs``) is resumed and rewritten with its digest."""
+    import json
+
+    import candidefit.batch
+    from candidefit.errors import InputError
+    from candidefit.io.fileset import _own_digest
+
+    pts = tmp_path / "in" / "face.pts"
+    pts.parent.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.pts", pts)
+    out = tmp_path / "out"
+    args = (str(pts), "-o", str(out), "--image-size", "817", "1024", "--no-progress")
+    assert _main(capsys, *args)[0] == 0
+    path = out / "_manifest.json"
+    written = json.loads(path.read_text())
+    assert written["outputs"] == {"manifest_sha256": _own_digest(written)}
+    edited = dict(written, fingerprint=BatchConfig(every=2).fingerprint(),
+                  settings=BatchConfig(every=2, image_size=(817, 1024)).fingerprint_fields())
+    path.write_text(json.dumps(edited, indent=1))
+    before = _tree(tmp_path)
+    for extra in (("--every", "2"), ("--every", "2", "--restart"), ()):
+        rc, _, err = _main(capsys, *args, *extra)
+        assert rc == 2 and _errors(err) == [
+            f"{path}: changed since candidefit wrote it (its content is not its outputs.manifest_sha256): nothing "
+            "was read, written or removed; put it back as it was, or use another output folder"], err
+        assert _tree(tmp_path) == before and len(in_process) == 1
+    with pytest.raises(InputError, match="changed since candidefit wrote it"):
+        candidefit.batch.read(out)
+
+    path.write_text(json.dumps(written, indent=4, sort_keys=True))  # as jq -S writes it
+    rc, _, err = _main(capsys, *args)
+    assert rc == 0 and len(in_process) == 1, err
+    old = {k: v for k, v in written.items() if k != "outputs"}
+    path.write_text(json.dumps(old))
+    rc, _, err = _main(capsys, *args)
+    assert rc == 0 and len(in_process) == 1, err
+    assert json.loads(path.read_text())["outputs"] == {"manifest_sha256": _own_digest(written)}
+    assert len(candidefit.batch.read(out)) == 1

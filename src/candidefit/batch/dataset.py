@@ -141,13 +141,28 @@ def load_manifest(out: Path) -> dict | None:
         items = e.get("items")
         if not (isinstance(items, int) and not isinstance(items, bool) and items >= 0):
             raise InputError(f"unit {k}: items {items!r} is not a count", path)
+    if _edited_manifest(data):
+        raise InputError("changed since candidefit wrote it (its content is not its outputs.manifest_sha256): "
+                         "nothing was read, written or removed; put it back as it was, or use another output folder",
+                         path)
     return data
+
+
+def _edited_manifest(data: dict) -> bool:
+    """Whether a manifest was changed since :func:`write_manifest` wrote it (the output sets' digest,
+    :mod:`candidefit.io.fileset`); False for one without ``outputs`` (an earlier release's)."""
+    from candidefit.io.fileset import _edited
+
+    outputs = data.get("outputs")
+    return outputs is not None and (not isinstance(outputs, dict) or _edited(data))
 
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
                    previous: dict | None, inputs: dict | None = None) -> dict:
-    """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks."""
+    """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks,
+    with its own digest ``outputs.manifest_sha256`` (as an output set's: :mod:`candidefit.io.fileset`)."""
     from candidefit._version import __version__
+    from candidefit.io.fileset import _own_digest
 
     entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
     keys = {e["key"] for e in entries}
@@ -156,8 +171,9 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
         entries += [e for e in previous.get("units", []) if e.get("key") not in keys]
         old = previous.get("inputs")
         records = {**(old if isinstance(old, dict) else {}), **records}
-    m = {"format": _FORMAT, "fingerprint": fingerprint, "settings": settings, "units": entries, "inputs": records,
-         "version": __version__}
+    m: dict[str, Any] = {"format": _FORMAT, "fingerprint": fingerprint, "settings": settings, "units": entries,
+                         "inputs": records, "version": __version__, "outputs": {}}
+    m["outputs"]["manifest_sha256"] = _own_digest(m)
     write_file(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
     return m
 
