@@ -215,3 +215,22 @@ def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in
     assert rc == 0 and len(in_process) == 1, err
     assert json.loads(path.read_text())["outputs"] == {"manifest_sha256": _own_digest(written)}
     assert len(candidefit.batch.read(out)) == 1
+
+
+# ------------------------------------------------------------------ 5. an input given twice
+
+
+def test_an_input_given_more_than_once_is_fitted_once_with_one_warning(in_process, shared_dir, tmp_path, capsys,
+                                                                      monkeypatch):
+    """``batch a.pts ./a.pts b.pts a.pts``: one warning line naming ``a.pts`` and its 3 times, each file
+    fitted once (it was deduplicated silently); a missing file given twice is its one error line only."""
+    monkeypatch.chdir(tmp_path)
+    for name in ("a.pts", "b.pts"):
+        shutil.copy(shared_dir / "images" / "einstein.pts", name)
+    rc, _, err = _main(capsys, "a.pts", "./a.pts", "b.pts", "a.pts", "-o", "out", "--image-size", "817", "1024",
+                       "--no-progress")
+    assert rc == 0 and _warnings(err) == ["a.pts: given 3 times; fitted once"], err
+    assert sorted(u.source for u in in_process) == ["a.pts", "b.pts"]
+    rc, _, err = _main(capsys, "gone.pts", "gone.pts", "-o", "out2", "--no-progress")
+    assert rc == 2 and _warnings(err) == [] and _errors(err) == ["gone.pts: no such file or folder"], err
+    assert not Path("out2").exists()

@@ -16,7 +16,7 @@ from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
-from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
+from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units, repeated_inputs
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
@@ -417,6 +417,7 @@ def _planned(inputs, config) -> tuple[list, _Notes]:
     if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
         raise InputError("group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a usable "
                          "face", param="group")
+    notes.lines[:0] = [f"{source}: given {n} times; fitted once" for source, n in repeated_inputs(inputs)]
     return units, notes
 
 
