@@ -234,3 +234,41 @@ def test_an_input_given_more_than_once_is_fitted_once_with_one_warning(in_proces
     rc, _, err = _main(capsys, "gone.pts", "gone.pts", "-o", "out2", "--no-progress")
     assert rc == 2 and _warnings(err) == [] and _errors(err) == ["gone.pts: no such file or folder"], err
     assert not Path("out2").exists()
+
+
+# ------------------------------------------------------------------ 6. each row names its overlay file
+
+
+@pytest.mark.slow
+def test_each_row_names_its_overlay_file_relative_to_the_dataset(in_process, shared_dir, tmp_path, capsys):
+    """``--overlays`` on a folder (a face, a photo without one), a landmark file with its photo and one
+    without: the rows of a drawn photo name its ``_overlays/INPUT/NAME_overlay.png`` (relative to -o, a
+    file there), the others an empty ``overlay``; without --overlays every row's is empty."""
+    import cv2
+    import numpy as np
+
+    import candidefit.batch
+    from candidefit.batch.plan import input_slug
+
+    shots, marked, lone = (tmp_path / d for d in ("shots", "marked", "lone"))
+    for d in (shots, marked, lone):
+        d.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.jpg", shots / "x.jpg")
+    cv2.imwrite(str(shots / "blank.png"), np.full((120, 160, 3), 128, np.uint8))
+    for d in (marked, lone):
+        shutil.copy(shared_dir / "images" / "einstein.pts", d / "face.pts")
+    shutil.copy(shared_dir / "images" / "einstein.jpg", marked / "face.jpg")
+    inputs = (str(shots), str(marked / "face.pts"), str(lone / "face.pts"), "--image-size", "817", "1024",
+              "--no-progress")
+    out = tmp_path / "out"
+    rc, _, err = _main(capsys, *inputs, "-o", str(out), "--overlays")
+    assert rc == 1, err  # blank.png: no face found
+    df = candidefit.batch.read(out)
+    got = dict(zip(df["item"], df["overlay"], strict=True))
+    assert got == {str(shots / "blank.png"): "", str(lone / "face.pts"): "",
+                   str(shots / "x.jpg"): f"_overlays/{input_slug(str(shots))}/x_overlay.png",
+                   str(marked / "face.jpg"): f"_overlays/{input_slug(str(marked / 'face.pts'))}/face_overlay.png"}
+    assert sorted(p.relative_to(out).as_posix() for p in out.glob("_overlays/*/*_overlay.png")) == sorted(
+        v for v in got.values() if v)
+    rc, _, err = _main(capsys, *inputs, "-o", str(tmp_path / "plain"))
+    assert rc == 1 and candidefit.batch.read(tmp_path / "plain")["overlay"].tolist() == [""] * 4, err

@@ -912,7 +912,7 @@ def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_pa
 
 def test_batch_md_example_and_column_count(in_process, table, shared_dir, tmp_path, capsys):
     """docs/batch.md: its groupby's ``item.str[-4]`` is MUCT's camera a-e (plain and mirrored
-    names, 1000 faces each), and a dataset read has the 196 columns it states."""
+    names, 1000 faces each), and a dataset read has the 197 columns it states."""
     import candidefit.batch
 
     names = [line.split(",")[0] for line in table[1][1:]]
@@ -920,10 +920,10 @@ def test_batch_md_example_and_column_count(in_process, table, shared_dir, tmp_pa
     assert {c: sum(n[-4] == c for n in names) for c in "abcde"} == dict.fromkeys("abcde", 1000)
     doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
     example = 'df[~df.item.str.startswith("ir")].groupby(df.item.str[-4])["yaw_deg"].median()'
-    assert example in doc and "196 columns as read" in doc
+    assert example in doc and "197 columns as read" in doc
     assert _main(capsys, str(table[0]), "-o", str(tmp_path / "out"), "--no-progress")[0] == 0
     df = candidefit.batch.read(tmp_path / "out")
-    assert len(df.columns) == 196 and sum(c.endswith("_se") for c in df.columns) == 82
+    assert len(df.columns) == 197 and sum(c.endswith("_se") for c in df.columns) == 82
     # the mirrored copies (ir...) have the yaw negated: without the filter every camera's median is ~0
     pairs = {f"{p}000q{c}-fn" for p in ("i", "ir") for c in "abcde"}
     (tmp_path / "pairs.csv").write_text("\n".join([table[1][0]] + [ln for ln in table[1] if ln.split(",")[0] in pairs])
@@ -951,7 +951,7 @@ def test_a_partition_of_an_earlier_release_reads_beside_newer_ones(in_process, t
     first, second = sorted(out.glob("input=*/part-*.parquet"))
     pq.write_table(pq.read_table(first).drop(["yaw_deg_se", "pitch_deg_se", "roll_deg_se"]), first)
     df = candidefit.batch.read(out)
-    assert len(df) == 10 and len(df.columns) == 196
+    assert len(df) == 10 and len(df.columns) == 197
     assert df["yaw_deg_se"].isna().tolist() == [True] * 5 + [False] * 5
 
 

@@ -272,6 +272,7 @@ def read(out) -> Any:
                     partition_base_dir=str(out)).to_table().to_pandas()
     df["input"] = df["input"].astype(str)
     df["warnings"] = df["warnings"].fillna("")  # older datasets wrote null for none, as rows without a result
+    df["overlay"] = df["overlay"].fillna("")  # a partition of an earlier release has no overlay column
     unit = [order[f"input={i}/part-{c:05d}.parquet"] for i, c in zip(df["input"], df["chunk"], strict=True)]
     df.insert(0, "_unit", unit)
     df.insert(0, "_input", df.groupby("input")["_unit"].transform("min"))  # a table's skipped rows: by line

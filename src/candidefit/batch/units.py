@@ -22,9 +22,10 @@ __all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "
 FACE_COLUMNS = ("chunk", "row", "source", "item", "line", "frame", "time_s", "face", "n_detected",
                 "box_x0", "box_y0", "box_x1", "box_y1", "score",
                 "yaw_deg", "pitch_deg", "roll_deg", "tx", "ty", "tz", "scale_or_focal")
-#: The columns after the parameters.
+#: The columns after the parameters (``overlay``: the photo's overlay PNG relative to the dataset
+#: folder, empty when none was written).
 TAIL_COLUMNS = ("e_flip", "e_flipw", "mse_px2", "reprojection_rmse_px", "converged", "method", "warnings",
-                "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s", "error")
+                "t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s", "error", "overlay")
 
 
 def error_message(exc: BaseException) -> str:
@@ -58,7 +59,8 @@ def face_rows(model, bases: list[dict[str, Any]], results: list, boxes: list, sc
     out = []
     for base, result, box, score, timing, error in zip(bases, results, boxes, scores, timings, errors, strict=True):
         row: dict[str, Any] = {"line": None, "frame": 0, "time_s": math.nan, "face": -1, "n_detected": None,
-                               "item": None, **base, "score": _float(score), "error": error, "t_pose_s": math.nan}
+                               "item": None, "overlay": "", **base, "score": _float(score), "error": error,
+                               "t_pose_s": math.nan}
         box = box if box is not None else (None,) * 4
         row.update(zip(("box_x0", "box_y0", "box_x1", "box_y1"), map(_float, box), strict=True))
         timing = timing or {}
@@ -241,6 +243,12 @@ def _image_rows(unit: WorkUnit, state, k0: int, fit, item: str | None, frame: in
     return rows
 
 
+def _name_overlay(rows: list[dict[str, Any]], overlay: str) -> None:
+    """Each row of a photo names its ``overlay`` file (every face is drawn on the one image)."""
+    for row in rows:
+        row["overlay"] = overlay
+
+
 @dataclass(frozen=True)
 class PhotoChunk(WorkUnit):
     """Photos, each detected and fitted; ``names``: their overlay sets' names (one per photo, planned
@@ -267,7 +275,7 @@ class PhotoChunk(WorkUnit):
         def rows_of(k: int, fit) -> list[dict[str, Any]]:
             rows = _image_rows(self, state, len(out), fit, self.files[k])
             if config.overlays and fit.faces:
-                state.write_overlay(fit, config, self, self.names[k])
+                _name_overlay(rows, state.write_overlay(fit, config, self, self.names[k]))
             return rows
 
         for path, rows in fit_each(self.files, detector, rows_of, model=state.model, options=config.options,
@@ -301,7 +309,7 @@ class LandmarkFile(WorkUnit):
                             search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
             rows = _image_rows(self, state, 0, fit, self.image or self.source)
             if config.overlays and fit.faces and self.image is not None:
-                state.write_overlay(fit, config, self, self.name)
+                _name_overlay(rows, state.write_overlay(fit, config, self, self.name))
             return rows
         except Exception as exc:  # noqa: BLE001 - recorded against this input
             return [face_row(state.model, self._base(0, item=self.image), error=error_message(exc))]

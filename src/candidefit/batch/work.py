@@ -122,14 +122,18 @@ class WorkerState:
             self._detectors[spec] = spec.make()
         return self._detectors[spec]
 
-    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str) -> None:
+    def write_overlay(self, fit, config: BatchConfig, unit: WorkUnit, name: str) -> str:
         """A photo's overlay, JSON and meshes in ``OUT/_overlays/INPUT/NAME*`` (``name``: the one the
-        plan gave it, distinct within the input; ValueError for none)."""
+        plan gave it, distinct within the input; ValueError for none); the overlay PNG's path
+        relative to ``OUT`` (empty: none drawn)."""
         from candidefit.photo.outputs import write_outputs
 
         if not name:
             raise ValueError("an overlay set without a planned name")
-        write_outputs(fit, Path(config.out) / "_overlays" / unit.input, name=name, model=self.model)
+        folder = Path("_overlays") / unit.input
+        written = write_outputs(fit, Path(config.out) / folder, name=name, model=self.model)
+        png = written["outputs"]["overlay"]
+        return (folder / Path(png).name).as_posix() if png else ""
 
 
 def _state(model) -> WorkerState:
@@ -159,7 +163,7 @@ def arrow_schema(model, grouped: bool = False):
     types = {"chunk": pa.int32(), "row": pa.int32(), "source": pa.string(), "item": pa.string(),
              "line": pa.int64(), "frame": pa.int64(), "face": pa.int32(), "n_detected": pa.int32(),
              "e_flip": pa.int32(), "converged": pa.bool_(), "method": pa.string(), "warnings": pa.string(),
-             "error": pa.string(), "person": pa.string()}
+             "error": pa.string(), "overlay": pa.string(), "person": pa.string()}
     names = columns(model) + (["person"] if grouped else [])
     return pa.schema([(c, types.get(c, pa.float64())) for c in names])
 
