@@ -244,9 +244,10 @@ def repeated_inputs(inputs: Iterable) -> list[tuple[str, int]]:
     >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
     [('a.pts', 3)]
     """
-    counts = Counter(os.path.abspath(os.fspath(p)) for p in inputs)
+    sources = [os.fspath(p) for p in inputs]
+    counts = Counter(os.path.abspath(p) for p in sources)
     first: dict[str, str] = {}
-    for p in map(os.fspath, inputs):
+    for p in sources:
         first.setdefault(os.path.abspath(p), p)
     return [(first[key], n) for key, n in counts.items() if n > 1]
 
