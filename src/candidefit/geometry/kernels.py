@@ -309,6 +309,75 @@ def dlt_denormalised(p, U, T, X):  # pragma: no cover - compiled (tests/test_dlt
     return P * sign
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _centred_moments(X, x):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """The means of X (N, 3) and x (N, 2) and the centred moments ``XᵀX``, ``Xᵀx``, ``xᵀx`` (in loops:
+    each matrix-product signature numba compiles costs seconds)."""
+    n = X.shape[0]
+    Xm = np.zeros(3)
+    xm = np.zeros(2)
+    for i in range(n):
+        for r in range(3):
+            Xm[r] += X[i, r] / n
+        for r in range(2):
+            xm[r] += x[i, r] / n
+    XX = np.zeros((3, 3))
+    Xx = np.zeros((3, 2))
+    xx = np.zeros((2, 2))
+    for i in range(n):
+        for r in range(3):
+            a = X[i, r] - Xm[r]
+            for c in range(3):
+                XX[r, c] += a * (X[i, c] - Xm[c])
+            for c in range(2):
+                Xx[r, c] += a * (x[i, c] - xm[c])
+        for r in range(2):
+            for c in range(2):
+                xx[r, c] += (x[i, r] - xm[r]) * (x[i, c] - xm[c])
+    return Xm, xm, XX, Xx, xx
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _rounded_rotations(M, depth_scales, Rs, sv):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """Fill ``Rs`` (K, 3, 3) and ``sv`` (K, 2): the rotation whose rows 1-2 are ``U Vᵀ`` of the SVD of
+    the affine camera M (2, 3) with its depth column over each of ``depth_scales``, row 3 their cross."""
+    Mk = np.zeros((2, 3))
+    for k in range(depth_scales.shape[0]):
+        for r in range(2):
+            Mk[r, 0], Mk[r, 1], Mk[r, 2] = M[r, 0], M[r, 1], M[r, 2] / depth_scales[k]
+        U, sk, Vt = np.linalg.svd(Mk, full_matrices=False)
+        for r in range(2):
+            for c in range(3):
+                Rs[k, r, c] = U[r, 0] * Vt[0, c] + U[r, 1] * Vt[1, c]
+        Rs[k, 2, 0] = Rs[k, 0, 1] * Rs[k, 1, 2] - Rs[k, 0, 2] * Rs[k, 1, 1]
+        Rs[k, 2, 1] = Rs[k, 0, 2] * Rs[k, 1, 0] - Rs[k, 0, 0] * Rs[k, 1, 2]
+        Rs[k, 2, 2] = Rs[k, 0, 0] * Rs[k, 1, 1] - Rs[k, 0, 1] * Rs[k, 1, 0]
+        sv[k, 0], sv[k, 1] = sk[0], sk[1]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pose_normal_matrix(X, x, R, s, t):  # pragma: no cover - compiled (tests/test_kernels.py)
+    """``JᵀJ`` (6, 6) of the residuals ``s R[:2] exp([δ]ₓ) R X + t − x`` in ``[δ, s, t]`` at ``δ = 0``
+    and their sum of squares."""
+    JtJ = np.zeros((6, 6))
+    jx = np.zeros(6)
+    jy = np.zeros(6)
+    Y = np.zeros(3)
+    rss = 0.0
+    for i in range(X.shape[0]):
+        for r in range(3):
+            Y[r] = R[r, 0] * X[i, 0] + R[r, 1] * X[i, 1] + R[r, 2] * X[i, 2]
+        rx = s * Y[0] + t[0] - x[i, 0]
+        ry = s * Y[1] + t[1] - x[i, 1]
+        rss += rx * rx + ry * ry
+        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = 0.0, s * Y[2], -s * Y[1], Y[0], 1.0, 0.0  # −s [Y]ₓ row x
+        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -s * Y[2], 0.0, s * Y[0], Y[1], 0.0, 1.0  # −s [Y]ₓ row y
+        for a in range(6):
+            for b in range(6):
+                JtJ[a, b] += jx[a] * jx[b] + jy[a] * jy[b]
+    return JtJ, rss
+
+
 @interruptible
 @njit(cache=True, nogil=True, error_model="numpy")
 def orthographic_pose(X, x, depth_scales, tol):  # pragma: no cover - compiled (tests/test_kernels.py)
@@ -321,49 +390,23 @@ def orthographic_pose(X, x, depth_scales, tol):  # pragma: no cover - compiled (
     ``t = x̄ − s R[:2] X̄`` and the covariance ``σ² (JᵀJ)⁻¹`` (6, 6) of ``[δ, s, t]`` in the
     residuals ``s R[:2] exp([δ]ₓ) R X + t − x`` at ``δ = 0`` (``σ²`` their variance, 2N − 6 degrees
     of freedom)."""
-    n = X.shape[0]
-    Xm = np.zeros(3)
-    xm = np.zeros(2)
-    for i in range(n):
-        Xm += X[i]
-        xm += x[i]
-    Xm /= n
-    xm /= n
-    Xc = X - Xm
-    xc = x - xm
-    sX = np.sqrt(np.maximum(np.linalg.eigvalsh(Xc.T @ Xc)[::-1], 0.0))
-    sx = np.sqrt(np.maximum(np.linalg.eigvalsh(xc.T @ xc)[::-1], 0.0))
+    Xm, xm, XX, Xx, xx = _centred_moments(X, x)
+    sX = np.sqrt(np.maximum(np.linalg.eigvalsh(XX)[::-1], 0.0))
+    sx = np.sqrt(np.maximum(np.linalg.eigvalsh(xx)[::-1], 0.0))
     k_n = depth_scales.shape[0]
     Rs = np.full((k_n, 3, 3), np.nan)
     sv = np.full((k_n, 2), np.nan)
     if not (sX[2] > tol * sX[0] and sx[1] > tol * sx[0]):  # degenerate: the caller says which
         return sX, sx, Rs, sv, np.full(2, np.nan), np.nan, np.full((6, 6), np.nan)
-    M = np.linalg.solve(Xc.T @ Xc, Xc.T @ xc).T
-    for k in range(k_n):
-        Mk = M.copy()
-        Mk[:, 2] /= depth_scales[k]
-        U, sk, Vt = np.linalg.svd(Mk, full_matrices=False)
-        R2 = U @ Vt
-        Rs[k, :2] = R2
-        Rs[k, 2, 0] = R2[0, 1] * R2[1, 2] - R2[0, 2] * R2[1, 1]
-        Rs[k, 2, 1] = R2[0, 2] * R2[1, 0] - R2[0, 0] * R2[1, 2]
-        Rs[k, 2, 2] = R2[0, 0] * R2[1, 1] - R2[0, 1] * R2[1, 0]
-        sv[k] = sk
-    R = Rs[0]
+    XXi = np.linalg.inv(XX)  # not solve: numba compiles its solve for 10 s, inv for 2
+    M = np.zeros((2, 3))
+    for r in range(2):
+        for c in range(3):
+            M[r, c] = XXi[c, 0] * Xx[0, r] + XXi[c, 1] * Xx[1, r] + XXi[c, 2] * Xx[2, r]
+    _rounded_rotations(M, depth_scales, Rs, sv)
     s = 0.5 * (sv[0, 0] + sv[0, 1])
-    t = xm - s * (R[:2] @ Xm)
-    JtJ = np.zeros((6, 6))
-    jx = np.zeros(6)
-    jy = np.zeros(6)
-    rss = 0.0
-    for i in range(n):
-        Y = R @ X[i]
-        rx = s * Y[0] + t[0] - x[i, 0]
-        ry = s * Y[1] + t[1] - x[i, 1]
-        rss += rx * rx + ry * ry
-        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = 0.0, s * Y[2], -s * Y[1], Y[0], 1.0, 0.0  # −s [Y]ₓ row x
-        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -s * Y[2], 0.0, s * Y[0], Y[1], 0.0, 1.0  # −s [Y]ₓ row y
-        for a in range(6):
-            for b in range(6):
-                JtJ[a, b] += jx[a] * jx[b] + jy[a] * jy[b]
-    return sX, sx, Rs, sv, t, s, (rss / max(2 * n - 6, 1)) * np.linalg.inv(JtJ)
+    t = np.empty(2)
+    for r in range(2):
+        t[r] = xm[r] - s * (Rs[0, r, 0] * Xm[0] + Rs[0, r, 1] * Xm[1] + Rs[0, r, 2] * Xm[2])
+    JtJ, rss = _pose_normal_matrix(X, x, Rs[0], s, t)
+    return sX, sx, Rs, sv, t, s, (rss / max(2 * X.shape[0] - 6, 1)) * np.linalg.inv(JtJ)
