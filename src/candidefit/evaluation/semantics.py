@@ -145,9 +145,9 @@ NO_CORRELATE: dict[str, str] = {
     "FAP39": _DEPTH, "FAP40": _DEPTH,
     "FAP15": "sideways jaw: the chin is a contour point, which slides with the head pose",
     "FAP18": "chin depression: the chin is a contour point, which slides with the head pose",
-    **{f"FAP{k}": "eyeball rotation: no landmark scheme here marks the pupil at a CANDIDE-3 vertex"
-       for k in range(23, 27)},
-    **{f"FAP{k}": "pupil dilation: no landmark on the pupil's rim" for k in (29, 30)},
+    **{f"FAP{k}": "eyeball rotation: of the schemes here only mediapipe478 marks the irises (MUCT and "
+       "AFLW2000-3D have none), and a gaze correlate from them is not measured yet" for k in range(23, 27)},
+    **{f"FAP{k}": "pupil dilation: mediapipe478's iris ring is the iris, not the pupil's rim" for k in (29, 30)},
     **{f"FAP{k}": "cheek lift: no landmark on the cheeks" for k in (41, 42)},
     "FAP64": "nose bend: its direction (left or right) is not fixed by the name",
 }
