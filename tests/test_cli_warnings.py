@@ -73,11 +73,11 @@ def test_fit_prints_each_face_warning_as_one_line_and_exits_0(einstein_pts, caps
     assert warnings == [prefix + w for w in res.faces[0].result.warnings]
 
 
-def test_fit_without_warnings_prints_none(shared_dir, capsys):
+def test_fit_without_warnings_prints_none(shared_dir, tmp_path, capsys):
     pytest.importorskip("cv2")
     pts = shared_dir / "images" / "einstein.pts"
     assert main(["fit", "--landmarks", str(pts), "--image", str(shared_dir / "images" / "einstein.jpg"),
-                 "--method", "A6-WP"]) == 0
+                 "--method", "A6-WP", "-o", str(tmp_path)]) == 0
     assert capsys.readouterr().err == ""
 
 

@@ -425,6 +425,7 @@ def places(tmp_path, monkeypatch, model_path):
     # the shared copy as seen from a checkout, also when the package is installed elsewhere
     # (CI's core environment: 'pip install .', not editable)
     monkeypatch.setattr(lookup, "_repo_shared_path", lambda: paths["shared"])
+    monkeypatch.setattr(lookup, "in_source_checkout", lambda: True)
     return paths
 
 

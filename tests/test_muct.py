@@ -417,6 +417,8 @@ def test_muct_report_files(tmp_path, model):
                                          "results.json", "records.csv"}
     md = (tmp_path / "out" / "report.md").read_text()
     assert "Paper protocol: 2 frontal faces" in md and "98.95" in md and "Rig consistency" in md
+    assert "## Targets (DLT-S-lambda)" in md and "time_5000" not in md  # the time target is the full run's
+    assert not {"issue", "MISSED"} & set(md.split())
     with (tmp_path / "out" / "records.csv").open() as fh:
         rec = list(csv.DictReader(fh))
     assert len(rec) == 20 and "yaw" in rec[0] and "shape" not in rec[0]

@@ -224,7 +224,7 @@ def test_track_video_table_video_and_missing_face(shared_dir, tmp_path, detector
     res = track_video(clip, detector, out, model=model, method="A6-WP", track=TrackOptions(settle_frames=2, smooth=0.5))
     assert res.n_frames == 5 and res.n_found == 4
     assert [r["face_found"] for r in res.rows] == [True, True, False, True, True]
-    assert [r["shape_fixed"] for r in res.rows] == [False, False, True, True, True]
+    assert [r["shape_fixed"] for r in res.rows] == [False, False, False, True, True]  # frame 2: no fit, no shape
     assert res.shape is not None and res.shape.shape == (14,)
     # the table on disk: one row per frame, every parameter by name
     with open(out / "clip_track.csv", newline="") as fh:

@@ -68,7 +68,7 @@ def test_small_prior_study_run_and_files(model, tmp_path, shared_dir):
     d = json.loads((tmp_path / "prior_study.json").read_text())
     assert d["rows"][1]["prior"] == "normals" and {f["name"] for f in d["outputs"]["files"]} == names - {
         "prior_study.json"}  # one set, the JSON last (candidefit.evaluation.report.commit_run)
-    assert (tmp_path / "prior_study.md").read_text().startswith("# Prior study (issue #9, item 4)\n\n"
+    assert (tmp_path / "prior_study.md").read_text().startswith("# Prior study\n\n"
                                                                  "`candidefit evaluate prior`")
     assert "| normals-hinge λ_t=5 |" in (tmp_path / "prior_study.md").read_text()
 

@@ -158,12 +158,15 @@ def _check_model(d: dict, shape, model, path: Path) -> None:
 
 
 def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) -> None:
-    """``fit --same-person``: the shared shape into ``job``'s JSON and held in ``fit_kw``."""
+    """``fit --same-person``: the shared shape into ``job``'s JSON and held in ``fit_kw`` (from one
+    photo's face only it is that photo's own fit, as :meth:`~candidefit.fit.fitter.Fitter.fit_person`'s
+    one view: nothing held, every photo gets its plain ``fit``)."""
     import numpy as np
 
     from candidefit.photo.pipeline import FrameStart
 
     job.extra["same_person"] = person = shared_shape(photos, job.detector, {**fit_kw, "model": model})
-    fit_kw["start"] = FrameStart(fixed_shape=None if person is None else np.array(list(person["shape"].values())))
+    held = None if person is None or len(person["used"]) < 2 else np.array(list(person["shape"].values()))
+    fit_kw["start"] = FrameStart(fixed_shape=held)
     if person is not None and text:
         stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")

@@ -139,8 +139,8 @@ def _face_line(k: int, face) -> str:
 @shared_options()
 def fit(
     images: list[Path] | None = typer.Argument(None, help="Photos to detect faces in and fit.", show_default=False),
-    output: Path | None = typer.Option(None, "-o", "--output", help="Output folder (default: the current folder for "
-                                       "IMAGE arguments, none for --image-size)."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Output folder (default: the current folder; "
+                                       "with --landmarks none: nothing is written)."),
     all_faces: bool = AllFacesOpt,
     landmarks: Path | None = typer.Option(None, "--landmarks", help="Landmarks of one face (.pts, .csv, .json) "
                                           "instead of detection."),
@@ -193,6 +193,9 @@ def fit(
         hold_shared_shape(job, images, fit_kw, m, text=not json_out)
     # photos by their stem; the --image-size form by the landmarks file's (einstein.pts -> einstein.json)
     job.run(inputs, sources, **fit_kw)
+    if out_dir is None and images and job.fitted and not json_out:  # a photo given: files expected, as fit IMAGE
+        stderr_line("candidefit: nothing written: with --landmarks, -o DIR writes NAME.json, the meshes and the "
+                    "overlay")
     job.finish(json_out, "images")
 
 
@@ -483,12 +486,13 @@ def find_demo_images() -> Path:
     """The folder of the demo photos: ``$CANDIDEFIT_SHARED/images`` when the variable is set (only
     it, as ``evaluate real``), else ``../shared/images`` beside the checkout or the current folder
     (none: an InputError)."""
-    from candidefit.util.paths import shared_dir
+    from candidefit.util.paths import in_source_checkout, shared_dir
 
     env = env_shared("images")
     if env is not None:
         return env
-    candidates = [shared_dir() / "images", Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
+    beside = [shared_dir() / "images"] if in_source_checkout() else []  # an installed copy: no checkout beside
+    candidates = [*beside, Path.cwd().parent / "shared" / "images", Path.cwd() / "shared" / "images"]
     for c in candidates:
         if any((c / n).is_file() for n in DEMO_IMAGES):
             return c

@@ -20,6 +20,7 @@ from candidefit.evaluation.report import (
     _save,
     _title,
     commit_run,
+    faces_text,
     markdown_table,
     table_csv,
 )
@@ -51,7 +52,7 @@ def aflw_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     out = {}
     for s, block in summary["sets"].items():
         faces = [m["bins"][b]["faces"] for m in list(_entries(block).values())[:1] for b in bins]
-        title = (f"AFLW2000-3D, landmarks {s}: {summary['faces']} faces"
+        title = (f"AFLW2000-3D, landmarks {s}: {faces_text(summary['faces'])}"
                  + (f" (|yaw| bins {', '.join(f'{b}: {n}' for b, n in zip(bins, faces, strict=True))})" if faces
                     else ""))
         out[title] = (headers, [_row(name, m, bins) for name, m in _entries(block).items()])
@@ -162,7 +163,7 @@ def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
 def _protocol_lines(summary: dict) -> list[str]:
     lines = [f"- data `{summary['aflw']}`: rows {', '.join(f'{k} {v}' for k, v in summary['rows'].items())}; "
              f"{summary['skipped']} skipped",
-             f"- {summary['faces']} faces: `in_eval_range_99 == 1`, without the `fit_all3` rows; landmark sets "
+             f"- {faces_text(summary['faces'])}: `in_eval_range_99 == 1`, without the `fit_all3` rows; landmark sets "
              + ", ".join(f"`{s}`" for s in summary["landmarks"]),
              "- every variant (`FitResult.pose`, image size 450 × 450) and the baselines on the same "
              "landmarks in the same run: eos `fit_shape_and_pose` (Surrey Face Model with its 6 expression "

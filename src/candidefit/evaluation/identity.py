@@ -140,7 +140,7 @@ def _icc(rows: list[tuple[int, np.ndarray, np.ndarray]]) -> dict:
 def identity_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     """The identity-transfer tables by title: the held-out view's mean MSE px² per camera and
     overall; the ICC of the shapes over a subject's sessions."""
-    title = "identity transfer: the held-out view's MSE px² with a shape held (issue 23)"
+    title = "identity transfer: the held-out view's MSE px² with a shape held"
     headers = ["held-out camera", "faces", *VARIANTS, "bound (free + ¼ gap)", "gap closed"]
     rows = [[name, str(s["faces"]), *(f"{s[v]:.3g}" for v in VARIANTS), f"{s['bound']:.3g}",
              f"{100 * s['gap_closed']:.0f}%"]

@@ -261,7 +261,7 @@ def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[
     ``out_dir`` as one set (:func:`candidefit.evaluation.report.commit_run`); returns the paths written."""
     from importlib.util import find_spec
 
-    md = ["# Prior study (issue #9, item 4)", ""]
+    md = ["# Prior study", ""]
     if command:
         md += [f"`{command}`", ""]
     md += [f"{study['frontal_faces']} frontal MUCT faces (the paper's protocol); all cameras: "

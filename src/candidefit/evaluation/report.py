@@ -24,12 +24,21 @@ from candidefit.util.paths import shown_path
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "check_run_folder"]
+           "table_csv", "commit_run", "check_run_folder", "faces_text"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
 SWEEPS = {"lambda_t": ("lambda_t", "λ_t sweep", True, False), "lambda_c": ("lambda_c", "λ_c sweep", False, True),
           "noise": ("noise_px", "Noise sweep", False, False)}
+
+
+def faces_text(n: int, kind: str = "") -> str:
+    """``n`` (``kind``) faces in words.
+
+    >>> faces_text(1, "frontal"), faces_text(104)
+    ('1 frontal face', '104 faces')
+    """
+    return f"{n} {kind + ' ' if kind else ''}face{'' if n == 1 else 's'}"
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -440,18 +449,18 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     est = pp["estimable"]
     rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
                  f"{est['shape_units']} (paper 12)", ""])
-    out[f"paper protocol: {pp['faces']} frontal faces (paper: 104)"] = (
+    out[f"paper protocol: {faces_text(pp['faces'], 'frontal')} (paper: 104)"] = (
         ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
     keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_p90", "e_flip_trial_fraction",
             "identity_icc", "identity_within_over_between", "rig_yaw_sd_deg", "rig_pitch_sd_deg",
             "mirror_yaw_deg_median", "time_ms_median")
-    out[f"all {summary['faces']} faces ({summary['subset']})"] = (
+    out[f"all {faces_text(summary['faces'])} ({summary['subset']})"] = (
         ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
          "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"],
         [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
-        out[f"frontal: {fr['faces']} faces (camera a, not mirrored)"] = (
+        out[f"frontal: {faces_text(fr['faces'])} (camera a, not mirrored)"] = (
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"],
             [[v, *_cells(s, ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")),
               _failed(s)] for v, s in fr["variants"].items()])
@@ -463,10 +472,11 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
                             ("faces folded per camera (fraction / mean e_flip)",
                              lambda s: f"{_pct(s['e_flip_trial_fraction'])} / {_fmt(s['e_flip_mean'])}")):
             out[title] = (heads, [[v] + [cell(cams[c]["variants"][v]) for c in cams] for v in summary["variants"]])
-    if tg := summary.get("targets"):
-        out["targets of the issue (DLT-S-lambda)"] = (["target", "value", "bound", ""], [
+    if tg := summary.get("targets"):  # the time target is of the full run only (5000 faces, 9 variants, 2 jobs)
+        out["targets (DLT-S-lambda)"] = (["target", "value", "bound", ""], [
             [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
-             "–" if t["met"] is None else ("met" if t["met"] else "MISSED")] for k, t in tg.items()])
+             "–" if t["met"] is None else ("met" if t["met"] else "missed")] for k, t in tg.items()
+            if not (k.startswith("time_") and t["met"] is None)])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
         out.update(identity_tables(it))
     return out
@@ -561,7 +571,7 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
     pp = summary["paper_protocol"]
     parts = _title("MUCT faces", command) + [
               f"- file `{summary['muct']}`: {summary['rows']} rows, {summary['skipped']} skipped, "
-              f"{summary['faces']} faces run (subset `{summary['subset']}`)",
+              f"{faces_text(summary['faces'])} run (subset `{summary['subset']}`)",
               "- scheme `muct68` (docs/landmarks.md); each face fitted with the pairs of its available "
               "points only (a point at 0,0 is left out); images 480 × 640; contour `dynamic`",
               f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",

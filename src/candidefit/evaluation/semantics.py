@@ -17,7 +17,7 @@ from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
 from candidefit.evaluation.protocol import provenance
-from candidefit.evaluation.report import commit_run, markdown_table
+from candidefit.evaluation.report import commit_run, faces_text, markdown_table
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
@@ -487,7 +487,7 @@ def semantics_table(summary: dict) -> str:
     return "\n\n".join([
         markdown_table(["unit", "correlate", "sign", *sets, "MUCT, paper's fit"], units),
         markdown_table(["clip / detector", "blink frames", "raised", "%", "lags (frames)"], blinks),
-        f"MUCT ({m['faces']} faces, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
+        f"MUCT ({faces_text(m['faces'])}, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
         f"(paper's fit) → {rep['mean_mse_px2']:.3f} (reported), fold-free {paper['fold_free_pct']:.2f}% → "
         f"{rep['fold_free_pct']:.2f}%",
         markdown_table(["scheme", "named unit", "tied units (column correlation)"], ties),
@@ -496,6 +496,6 @@ def semantics_table(summary: dict) -> str:
 
 def write_semantics(summary: dict, out_dir: str | Path, command: str | None = None) -> list[Path]:
     """Write report.md and results.json of :func:`run_semantics` into ``out_dir``."""
-    head = "# Unit semantics (issue 22)\n\n" + (f"`{command}`\n\n" if command else "")
+    head = "# Unit semantics\n\n" + (f"`{command}`\n\n" if command else "")
     return commit_run(out_dir, "results.json", summary, {},
                       lambda plots: {"report.md": head + semantics_table(summary)})

@@ -10,7 +10,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.wfm import parse_wfm, read_wfm
 from candidefit.util.atomic import write_file
 from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
-from candidefit.util.paths import shared_dir
+from candidefit.util.paths import in_source_checkout, shared_dir
 
 __all__ = ["find_model", "load_model", "given_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
@@ -39,14 +39,16 @@ def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
     if env:
         places.append((f"${MODEL_ENV_VAR}", Path(env)))
     places.append(("per-user data directory", user_model_path()))
-    places.append(("../shared beside the repository", _repo_shared_path()))
+    if in_source_checkout():  # an installed copy has no repository beside it
+        places.append(("../shared beside the repository", _repo_shared_path()))
     return places
 
 
 def find_model(path: str | Path | None = None) -> Path:
     """Locate the CANDIDE-3 model file: the explicit ``path``, ``$CANDIDEFIT_MODEL``, the per-user
     data directory (:func:`user_model_path`), ``../shared/candide3/candide3.wfm`` beside the
-    repository, in that order; an explicit path or variable naming a missing file is an error.
+    repository (run from a source checkout), in that order; an explicit path or variable naming a
+    missing file is an error.
 
     Raises InputError: no model is found; the message lists every place looked at and how to provide one."""
     places = model_search_path(path)

@@ -141,9 +141,15 @@ def c_stderr_silenced() -> Iterator[None]:
         os.close(saved)
 
 
+#: The formats whose EXIF orientation OpenCV applies when decoding, and Pillow not when opening
+#: (a TIFF's it applies: its size is already the displayed one).
+_TURNED_ON_DECODING = ("JPEG", "MPO", "PNG", "WEBP")
+
+
 def image_header_size(data: bytes) -> tuple[int, int] | int | None:
-    """``(width, height)`` of an encoded image from its header (Pillow); the pixel count alone beyond
-    Pillow's bomb check; None when Pillow is missing or does not know the format."""
+    """``(width, height)`` of an encoded image from its header (Pillow), as displayed (and decoded by
+    :func:`read_image`: an EXIF orientation of a quarter turn swaps them); the pixel count alone
+    beyond Pillow's bomb check; None when Pillow is missing or does not know the format."""
     try:
         from PIL import Image
     except ImportError:
@@ -152,12 +158,23 @@ def image_header_size(data: bytes) -> tuple[int, int] | int | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # DecompressionBombWarning: we judge the size ourselves
             with Image.open(io.BytesIO(data)) as im:
-                return int(im.size[0]), int(im.size[1])
+                w, h = int(im.size[0]), int(im.size[1])
+                return (h, w) if _quarter_turned(im) else (w, h)
     except Image.DecompressionBombError as e:  # "Image size (N pixels) exceeds limit of ..."
         found = re.search(r"\((\d+) pixels\)", str(e))
         return int(found.group(1)) if found else 2 * int(Image.MAX_IMAGE_PIXELS or 0) + 1
     except Exception:  # noqa: BLE001 - unknown or corrupt header: OpenCV decides
         return None
+
+
+def _quarter_turned(im) -> bool:
+    """Whether the opened Pillow image ``im`` is displayed a quarter turned (EXIF orientation 5-8)."""
+    if im.format not in _TURNED_ON_DECODING:
+        return False
+    try:
+        return im.getexif().get(0x0112) in (5, 6, 7, 8)
+    except Exception:  # noqa: BLE001 - a corrupt EXIF block: the size as stored
+        return False
 
 
 def _check_pixels(size: tuple[int, int] | int, max_pixels: int | None, path) -> None:

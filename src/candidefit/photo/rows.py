@@ -92,12 +92,20 @@ def _nan_float(value) -> float:
 def frame_row(model: CandideModel, frame: int, time_s: float, face: FaceFit | None, animation: np.ndarray | None = None,
               shape_fixed: bool = False, warm_start: bool = False, detected: bool = True) -> dict[str, Any]:
     """One row of the per-frame table (NaN without a face); ``animation`` overrides the result's
-    actions (smoothed: ``e_flip`` is then the smoothed mesh's); ``warm_start``: the warm-started fit
-    was kept; ``detected``: the frame was scanned by the face detector.
+    actions (smoothed: ``e_flip`` is then the smoothed mesh's); ``shape_fixed``: the fit held the
+    shared shape; ``warm_start``: the warm-started fit was kept (both False without a face: no fit);
+    ``detected``: the frame was scanned by the face detector.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> row = frame_row(load_model(), 4, 0.4, None, shape_fixed=True, warm_start=True)
+    >>> row["face_found"], row["shape_fixed"], row["warm_start"], row["detected"], row["e_flip"]
+    (False, False, False, True, None)
     """
+    fitted = face is not None
     row: dict[str, Any] = dict.fromkeys(table_columns(model), float("nan"))
-    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=face is not None,
-               shape_fixed=bool(shape_fixed), warm_start=bool(warm_start), detected=bool(detected),
+    row.update(frame=int(frame), time_s=round(float(time_s), 6), face_found=fitted,
+               shape_fixed=fitted and bool(shape_fixed), warm_start=fitted and bool(warm_start),
+               detected=bool(detected),
                warnings="" if face is None else warning_codes(face.result))
     if face is None:
         row["e_flip"] = None

@@ -12,13 +12,25 @@ from pathlib import Path
 
 from candidefit.errors import InputError
 
-__all__ = ["shared_dir", "shown_path", "opencv_path", "stored_path", "output_folder"]
+__all__ = ["shared_dir", "in_source_checkout", "shown_path", "opencv_path", "stored_path", "output_folder"]
 
 
 def shared_dir() -> Path:
     """``../shared`` relative to the repository root (``src/candidefit/util/paths.py`` → root is
     ``parents[3]``): the model, the landmark table, the demo photos and the eos files."""
     return Path(__file__).resolve().parents[3].parent / "shared"
+
+
+def in_source_checkout(package_file: str | Path = __file__) -> bool:
+    """Whether the package runs from a source checkout (``ROOT/src/candidefit/...`` with
+    ``ROOT/pyproject.toml``), where :func:`shared_dir` means something; not from an installed copy
+    (``site-packages/candidefit``).
+
+    >>> in_source_checkout("/venv/lib/python3.12/site-packages/candidefit/util/paths.py")
+    False
+    """
+    root = Path(package_file).resolve().parents[3]  # ROOT/src/candidefit/util/paths.py
+    return (root / "pyproject.toml").is_file() and (root / "src" / "candidefit").is_dir()
 
 
 def stored_path(path: str | Path) -> str:
