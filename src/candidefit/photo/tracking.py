@@ -33,11 +33,16 @@ from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_det
 from candidefit.photo.rows import frame_row, frame_warnings, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
+    FOCAL_FRAMES,
+    FOCAL_LOOKAHEAD,
     ExponentialSmoother,
     RedetectionPolicy,
     WarmStartGuard,
     _refit_cold,
     fit_tracked_frame,
+    held_focal,
+    needs_focal,
+    plausible_focal,
 )
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
@@ -296,7 +301,7 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     progress = progress or (lambda done, total: None)
     try:
         progress(0, expected)
-        for index, t_s, frame in frames:
+        for index, t_s, frame in _focal_first(loop, frames, max_frames, out.video):
             if max_frames is not None and index >= max_frames:
                 break
             face, animation = loop.step(index, t_s, frame)
@@ -315,6 +320,18 @@ def _run_frames(loop: _FrameLoop, out: _TrackWriter, frames, max_frames: int | N
     finally:
         frames.close()
     return None
+
+
+def _focal_first(loop: _FrameLoop, frames, max_frames: int | None, video: Path):
+    """``frames``, read ahead (:meth:`_FrameLoop.hold_focal`) until the loop holds its focal length
+    when it needs one, then as they come."""
+    frames = iter(frames)
+    while loop.needs_focal:
+        lead = loop.hold_focal(frames, max_frames, video)
+        yield from lead
+        if not lead or (max_frames is not None and lead[-1][0] >= max_frames):
+            return
+    yield from frames
 
 
 class _FrameLoop:
@@ -345,6 +362,35 @@ class _FrameLoop:
         self.changed: list[int] = []  # the frames where another face was taken (no detection overlapped)
         self.stages = {"detection": 0.0, "landmarks": 0.0, "fit": 0.0, "total": 0.0}
         self.t_start = time.perf_counter()
+        self.needs_focal = needs_focal(options)  # a pinhole camera: its focal length held (hold_focal)
+        self.focal_frames: list[int] | None = None  # the frames the held focal length came from
+
+    def hold_focal(self, frames, max_frames: int | None, video: Path) -> list[tuple[int, float, np.ndarray]]:
+        """Read frames, each fitted cold with its own shape, until :data:`FOCAL_FRAMES` fits are
+        plausible (:func:`plausible_focal`), :data:`FOCAL_LOOKAHEAD` frames were read or
+        ``max_frames``, and hold the focal length :func:`held_focal` makes of their faces for the
+        whole track (a warning naming ``video`` when it is at a bound). Returns the frames read; none with a face:
+        the next call reads on."""
+        track = TrackOptions(share_shape=False, warm_start=False, min_score=self.min_score)
+        probe = _FrameLoop(self.detector, self.model, self.options, RedetectionPolicy(self.policy.every), track)
+        probe.fitters = self.fitters
+        lead: list[tuple[int, float, np.ndarray]] = []
+        faces: list[tuple[int, FaceFit]] = []
+        for index, t_s, frame in frames:
+            lead.append((index, t_s, frame))
+            if max_frames is not None and index >= max_frames:
+                break
+            face, _ = probe.step(index, t_s, frame)
+            faces += [(index, face)] if face is not None else []
+            if sum(plausible_focal(f) for _, f in faces) >= FOCAL_FRAMES or len(lead) >= FOCAL_LOOKAHEAD:
+                break
+        _add_timing(self.stages, probe.stages)
+        if faces:
+            focal, self.focal_frames, warning = held_focal(faces, (lead[0][2].shape[1], lead[0][2].shape[0]))
+            self.options, self.needs_focal = replace(self.options, focal_length=focal), False
+            if warning is not None:
+                warnings.warn(f"{video}: {warning}", stacklevel=2)
+        return lead
 
     def step(self, index: int, t_s: float, frame: np.ndarray) -> tuple[FaceFit | None, np.ndarray | None]:
         """Fit frame ``index`` and append its row. Returns its face (None: no face) and its
@@ -373,13 +419,14 @@ class _FrameLoop:
     def settings(self) -> dict[str, Any]:
         """What ``NAME_track.json`` records of how the video was tracked: the ``detector`` (its
         ``name``, else its class), the landmark ``scheme``, its ``detect_scale`` (None: it has none),
-        the ``identity`` (None: the median; ``"joint"``, ``"auto"``, or the given shape by unit name)
-        and the ``settle_frames`` (None: no shape pooled)."""
+        the ``identity`` (None: the median; ``"joint"``, ``"auto"``, or the given shape by unit name),
+        the ``settle_frames`` (None: no shape pooled) and the frames a pinhole camera's held focal
+        length was estimated on (``focal_frames``; None: given, or not a pinhole camera)."""
         given = None if self.given is None else dict(zip(self.model.shape_unit_names, self.given.tolist(), strict=True))
         return {"detector": getattr(self.detector, "name", type(self.detector).__name__), "scheme": self.scheme,
                 "detect_scale": getattr(self.detector, "detect_scale", None),
                 "identity": self.identity if given is None else given,
-                "settle_frames": self.settle_frames if given is None else None}
+                "settle_frames": self.settle_frames if given is None else None, "focal_frames": self.focal_frames}
 
     def settle(self) -> None:
         """After a frame is written: fix the shape once ``settle_frames`` frames had a face; the

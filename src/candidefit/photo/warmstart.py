@@ -1,6 +1,7 @@
 """Fitting a video's frames one after another (docs/tracking.md): the warm start
 (:func:`warm_start_point`), its guard (:class:`WarmStartGuard`), the re-detection policy
-(:class:`RedetectionPolicy`) and one tracked frame (:func:`fit_tracked_frame`).
+(:class:`RedetectionPolicy`), one tracked frame (:func:`fit_tracked_frame`) and the one focal
+length of a pinhole track (:func:`held_focal`).
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from candidefit.errors import InputError, whole_number
-from candidefit.fit.checks import rms_radius
+from candidefit.fit.checks import focal_bounds, rms_radius
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
+from candidefit.fit.person import BAD_VIEW_CODES
 from candidefit.fit.result import FitParameters, FitResult
 from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
@@ -25,7 +27,7 @@ from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit,
 
 __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
            "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK", "WARM_ITERATIONS",
-           "warm_options"]
+           "warm_options", "FOCAL_FRAMES", "FOCAL_LOOKAHEAD", "needs_focal", "plausible_focal", "held_focal"]
 
 
 class ExponentialSmoother:
@@ -344,3 +346,54 @@ def fit_tracked_frame(frame, detector, model: CandideModel, options: FitOptions,
     cold = _refit_cold(fit, model, options, start.fixed_shape, fitters)
     guard.anchor = cold.faces[0].result
     return cold, False, reason
+
+
+#: A pinhole track without ``focal_length``: frames are read ahead and fitted (cold, each with its
+#: own shape) until ``FOCAL_FRAMES`` fits are plausible (:func:`plausible_focal`) or
+#: ``FOCAL_LOOKAHEAD`` frames were read, and the median of their focal lengths is held for every
+#: frame (docs/tracking.md "One focal length").
+FOCAL_FRAMES, FOCAL_LOOKAHEAD = 5, 30
+
+
+def needs_focal(options: FitOptions) -> bool:
+    """Whether a track with ``options`` estimates the focal length itself: a pinhole camera without ``focal_length``."""
+    return options.camera_kind == "pinhole" and options.focal_length is None
+
+
+def plausible_focal(face: FaceFit) -> bool:
+    """Whether a cold fit's focal length counts: none of its warnings ``camera_degenerate`` (e.g. at
+    a bound), ``large_reprojection_error`` or ``non_finite``."""
+    return not any(w.code in BAD_VIEW_CODES for w in face.result.warnings)
+
+
+def held_focal(faces: Sequence[tuple[int, FaceFit]],
+               image_size: tuple[int, int]) -> tuple[float, list[int], str | None]:
+    """The focal length (px) a pinhole track holds, from its first frames' cold fits ``faces``
+    (frame index, face): the median of the estimates of the :func:`plausible_focal` fits (all of
+    them when none is), the frames it came
+    from, and a warning when the value lies at a bound of the plausible range
+    (:func:`~candidefit.fit.checks.focal_bounds` of ``image_size``) or every fit was implausible.
+
+    >>> held_focal([], (640, 360))
+    Traceback (most recent call last):
+    ...
+    candidefit.errors.InputError: held_focal needs at least one fitted face
+    """
+    focal = [(k, float(getattr(f.result.camera, "focal_length", math.nan))) for k, f in faces]
+    focal = [(k, v) for k, v in focal if math.isfinite(v) and v > 0]
+    if not focal:
+        raise InputError("held_focal needs at least one fitted face")
+    good = {k for k, f in faces if plausible_focal(f)}
+    used = [(k, v) for k, v in focal if k in good] or focal
+    value = float(np.median([v for _, v in used]))
+    lo, hi = focal_bounds(image_size, np.zeros((1, 2)))
+    frames = [k for k, _ in used]
+    where = f"frame{'s' * (len(frames) > 1)} {', '.join(map(str, frames))}"
+    if not lo * (1 + 1e-6) < value < hi * (1 - 1e-6):
+        why = f"lies at a bound of the plausible range [{lo:.4g}, {hi:.4g}] px"
+    elif not good:
+        why = "comes from fits that are all implausible (camera_degenerate or a large error)"
+    else:
+        return value, frames, None
+    return value, frames, (f"the focal length held for the whole track, {value:.5g} px (the median of {where}), "
+                           f"{why}: the feature points do not determine it; give focal_length")
