@@ -142,3 +142,53 @@ def test_cli_track_warns_of_a_focal_length_at_a_bound_naming_the_flag(shared_dir
 
     with open(tmp_path / "out" / "c_track.csv", newline="") as fh:
         assert [float(row["scale_or_focal"]) for row in csv.DictReader(fh)] == [7800.0] * 3
+
+
+class _LateFaceDetector(_JitteredDetector):
+    """No face in frames 0 and 1, then the jittered face."""
+
+    def detect(self, image):
+        return [] if float(image.mean()) < 30.0 else super().detect(image)
+
+
+def test_focal_read_ahead_stops_at_max_frames_and_reads_on_past_frames_without_a_face(
+        clip_and_detector, model, tmp_path, monkeypatch):
+    """max_frames below FOCAL_FRAMES: the focal length of those frames only, nothing fitted past
+    them; frames without a face read ahead (here 2 at a time) do not count, the next ones do."""
+    import candidefit.photo.tracking as tracking
+
+    clip, det = clip_and_detector
+    pinhole = FitOptions(camera="pinhole")
+    det.calls = 0
+    res = track_video(clip, det, tmp_path / "three", model=model, options=pinhole,
+                      track=TrackOptions(write_video=False, max_frames=3, settle_frames=1))
+    assert res.n_frames == 3 and det.calls == 6 and res.settings["focal_frames"] == [0, 1, 2]
+    assert len({r["scale_or_focal"] for r in res.rows}) == 1
+    monkeypatch.setattr(tracking, "FOCAL_LOOKAHEAD", 2)
+    late = _LateFaceDetector(det.landmarks)
+    res = track_video(clip, late, tmp_path / "late", model=model, options=pinhole,
+                      track=TrackOptions(write_video=False, settle_frames=1))
+    assert [r["face_found"] for r in res.rows] == [False, False] + [True] * (N - 2)
+    assert res.settings["focal_frames"] == [2, 3] and res.n_found == N - 2
+    own = [fit_landmarks(det.of_frame(k), model=model, image_size=SIZE, options=pinhole).camera.focal_length
+           for k in (2, 3)]
+    held = [r["scale_or_focal"] for r in res.rows if r["face_found"]]
+    assert held == pytest.approx([float(np.median(own))] * (N - 2), rel=1e-12) and len(set(held)) == 1
+
+
+@pytest.mark.parametrize(("clip", "focal"), [("single_face", 2756.3), ("WolfgangLanger_Pexels", 522.1)])
+def test_real_clip_tracked_pinhole_has_one_camera(shared_dir, model, tmp_path, clip, focal):
+    """30 frames of each real clip, --camera pinhole: one focal length (measured 2,756 and 522 px;
+    fitted frame by frame they swung 1,476 to 19,200 px and 13-23 frames were camera_degenerate),
+    tz within 5% of its median, no frame camera_degenerate, no warning."""
+    pytest.importorskip("dlib")
+    from candidefit.photo.detectors import make_detector
+
+    video = shared_dir / "videos" / f"{clip}.mp4"
+    res = track_video(video, make_detector("dlib"), tmp_path, model=model, options=FitOptions(camera="pinhole"),
+                      track=TrackOptions(write_video=False, max_frames=30))
+    assert res.n_found == 30 and len({r["scale_or_focal"] for r in res.rows}) == 1
+    assert res.rows[0]["scale_or_focal"] == pytest.approx(focal, abs=0.1)
+    tz = np.array([r["tz"] for r in res.rows])
+    assert np.abs(tz / np.median(tz) - 1).max() < 0.05
+    assert not any("camera_degenerate" in r["warnings"] for r in res.rows) and res.warnings == []

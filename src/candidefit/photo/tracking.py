@@ -366,13 +366,14 @@ class _FrameLoop:
         self.focal_frames: list[int] | None = None  # the frames the held focal length came from
 
     def hold_focal(self, frames, max_frames: int | None, video: Path) -> list[tuple[int, float, np.ndarray]]:
-        """Read frames, each fitted cold with its own shape, until :data:`FOCAL_FRAMES` fits are
-        plausible (:func:`plausible_focal`), :data:`FOCAL_LOOKAHEAD` frames were read or
-        ``max_frames``, and hold the focal length :func:`held_focal` makes of their faces for the
-        whole track (a warning naming ``video`` when it is at a bound). Returns the frames read; none with a face:
-        the next call reads on."""
+        """Read frames, each fitted cold with its own shape (or the given identity's), until
+        :data:`FOCAL_FRAMES` fits are plausible (:func:`plausible_focal`), :data:`FOCAL_LOOKAHEAD`
+        frames were read or ``max_frames``, and hold the focal length :func:`held_focal` makes of
+        their faces for the whole track (a warning naming ``video`` when it is at a bound). Returns
+        the frames read (kept to be fitted again); none with a face: the next call reads on."""
         track = TrackOptions(share_shape=False, warm_start=False, min_score=self.min_score)
-        probe = _FrameLoop(self.detector, self.model, self.options, RedetectionPolicy(self.policy.every), track)
+        probe = _FrameLoop(self.detector, self.model, self.options, RedetectionPolicy(self.policy.every), track,
+                           self.given)  # a given identity's shape, else each frame its own
         probe.fitters = self.fitters
         lead: list[tuple[int, float, np.ndarray]] = []
         faces: list[tuple[int, FaceFit]] = []
