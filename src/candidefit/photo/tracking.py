@@ -369,8 +369,8 @@ class _FrameLoop:
         """Read frames, each fitted cold with its own shape (or the given identity's), until
         :data:`FOCAL_FRAMES` fits are plausible (:func:`plausible_focal`), :data:`FOCAL_LOOKAHEAD`
         frames were read or ``max_frames``, and hold the focal length :func:`held_focal` makes of
-        their faces for the whole track (a warning naming ``video`` when it is at a bound). Returns
-        the frames read (kept to be fitted again); none with a face: the next call reads on."""
+        their finite faces for the whole track (a warning naming ``video`` when it is at a bound).
+        Returns the frames read (kept to be fitted again); none with a face: the next call reads on."""
         track = TrackOptions(share_shape=False, warm_start=False, min_score=self.min_score)
         probe = _FrameLoop(self.detector, self.model, self.options, RedetectionPolicy(self.policy.every), track,
                            self.given)  # a given identity's shape, else each frame its own
@@ -382,7 +382,7 @@ class _FrameLoop:
             if max_frames is not None and index >= max_frames:
                 break
             face, _ = probe.step(index, t_s, frame)
-            faces += [(index, face)] if face is not None else []
+            faces += [(index, face)] if face is not None and face.result.finite else []
             if sum(plausible_focal(f) for _, f in faces) >= FOCAL_FRAMES or len(lead) >= FOCAL_LOOKAHEAD:
                 break
         _add_timing(self.stages, probe.stages)

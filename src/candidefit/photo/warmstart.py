@@ -370,9 +370,9 @@ def held_focal(faces: Sequence[tuple[int, FaceFit]],
                image_size: tuple[int, int]) -> tuple[float, list[int], str | None]:
     """The focal length (px) a pinhole track holds, from its first frames' cold fits ``faces``
     (frame index, face): the median of the estimates of the :func:`plausible_focal` fits (all of
-    them when none is), the frames it came
-    from, and a warning when the value lies at a bound of the plausible range
-    (:func:`~candidefit.fit.checks.focal_bounds` of ``image_size``) or every fit was implausible.
+    them when none is), the frames it came from, and a warning when the value lies at a bound of
+    the plausible range (:func:`~candidefit.fit.checks.focal_bounds` of ``image_size``) or every
+    fit was implausible. InputError when no face has a finite focal length.
 
     >>> held_focal([], (640, 360))
     Traceback (most recent call last):
