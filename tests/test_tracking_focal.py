@@ -192,3 +192,20 @@ def test_real_clip_tracked_pinhole_has_one_camera(shared_dir, model, tmp_path, c
     tz = np.array([r["tz"] for r in res.rows])
     assert np.abs(tz / np.median(tz) - 1).max() < 0.05
     assert not any("camera_degenerate" in r["warnings"] for r in res.rows) and res.warnings == []
+
+
+def test_given_identity_estimates_the_focal_length_with_its_shape(clip_and_detector, model, tmp_path):
+    """identity given: the frames read ahead are fitted with that shape, the held focal length the
+    median of those fits'."""
+    clip, det = clip_and_detector
+    pinhole = FitOptions(camera="pinhole")
+    shape = np.linspace(-0.2, 0.2, model.n_shape_units)
+    own = [fit_landmarks(det.of_frame(k), model=model, image_size=SIZE, options=pinhole, fixed_shape=shape)
+           for k in range(FOCAL_FRAMES)]
+    res = track_video(clip, det, tmp_path / "given", model=model, options=pinhole,
+                      track=TrackOptions(write_video=False, identity=shape))
+    expected = float(np.median([r.camera.focal_length for r in own]))
+    free = [fit_landmarks(det.of_frame(k), model=model, image_size=SIZE, options=pinhole) for k in range(FOCAL_FRAMES)]
+    assert abs(expected / float(np.median([r.camera.focal_length for r in free])) - 1) > 1e-3  # the shape tells
+    assert [r["scale_or_focal"] for r in res.rows] == pytest.approx([expected] * N, rel=1e-12)
+    assert res.settings["focal_frames"] == list(range(FOCAL_FRAMES))
