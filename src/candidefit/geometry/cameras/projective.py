@@ -24,6 +24,7 @@ from candidefit.geometry.rotations import axis_angle_from_matrix
 #: :func:`has_full_rank` decides from the minors alone when ``‖C‖ / ‖P‖_F³`` exceeds this (far above
 #: the minors' rounding error, ~1e-15, and above ``matrix_rank``'s tolerance 4ε on σ₃/σ₁).
 _MINOR_RANK_TOL = 1e-8
+_I4 = np.eye(4)  # the identity of step_basis's Kronecker product
 
 
 def has_full_rank(P: np.ndarray) -> bool:
@@ -120,7 +121,8 @@ class ProjectiveCamera(_CameraBase):
         [10.0, 10.0, 10.0, 10.0]
         """
         s = radius or 1.0
-        return np.kron(np.array([[s, 0.0, centre[0]], [0.0, s, centre[1]], [0.0, 0.0, 1.0]]), np.eye(4))
+        T = np.array([[s, 0.0, centre[0]], [0.0, s, centre[1]], [0.0, 0.0, 1.0]])
+        return (T[:, None, :, None] * _I4[None, :, None, :]).reshape(12, 12)  # kron(T, I₄); np.kron: 4× slower
 
     def project(self, X: Any) -> np.ndarray:
         """Project points (..., N, 3) to pixels (..., N, 2) (the compiled
