@@ -187,3 +187,19 @@ def test_muct_semantics_says_when_fewer_faces_are_there_than_asked(model, shared
     assert (out["faces"], out["skipped"]) == (4, 1)
     assert lines[0].startswith(f"{table}:6: skipping row (abc): ")
     assert lines[1:] == ["faces: only 4 in the MUCT table (10 asked); all 4 are evaluated"]
+
+
+def test_the_gaze_units_expected_signs_are_the_models_eyeball_motion(model):
+    """FAP23-26 (eyeball yaw, pitch) against the iris point's offset from the eye centre: the
+    expected sign is the direction CANDIDE-3 moves that eye's iris vertex; mediapipe478 measures
+    the correlates, ibug68 (no iris) says it cannot."""
+    from candidefit.evaluation.semantics import _IRIS, missing_correlates
+
+    ids = list(model.animation_unit_ids)
+    for uid, (side, axis) in {"FAP23": ("l", 0), "FAP24": ("r", 0), "FAP25": ("l", 1), "FAP26": ("r", 1)}.items():
+        name, sign = UNIT_CORRELATES[uid]
+        assert name == f"gaze_{'xy'[axis]}_{side}"
+        motion = model.A[:, ids.index(uid)].reshape(-1, 3)[_IRIS[side][0], axis]
+        assert motion != 0 and np.sign(motion) == sign
+    assert not {"gaze_x_l", "gaze_y_r"} & set(missing_correlates(get_scheme("mediapipe478", model)))
+    assert "gaze_x_l" in missing_correlates(get_scheme("ibug68", model))

@@ -44,6 +44,7 @@ _BROW = {"r": {"i": (50, 51), "m": (49,), "o": (48,)}, "l": {"i": (17, 18), "m":
 _CORNER = {"r": (64,), "l": (31,)}
 _LIP_TOP, _LIP_BOTTOM, _INNER_TOP, _INNER_BOTTOM, _NOSE_BASE = (7,), (8,), (87,), (40,), (6,)
 _NOSTRILS = ((112, 111), (59, 26), (76, 75))           # (right, left) wing pairs, the first the scheme has
+_IRIS = {"r": (74,), "l": (72,)}                       # the eyeball vertices mediapipe478's iris points are at
 
 
 def _mean(pts: dict[int, np.ndarray], vertices: Sequence[int]) -> np.ndarray | None:
@@ -93,11 +94,19 @@ def _nose_width(p):
     return None
 
 
+def _gaze(axis: int):
+    """The iris point's offset from the eye centre along model x (0: to the face's left) or y (1: up)."""
+    def gaze(p, s):
+        i, e = _mean(p, _IRIS[s]), _mean(p, _EYE[s])
+        return None if i is None or e is None else float(i[axis] - e[axis])
+    return gaze
+
+
 def _make_correlates() -> dict[str, Callable[[dict], float | None]]:
     out: dict[str, Callable[[dict], float | None]] = {}
     for name, fn in (("lid_gap", _lid_gap), ("inner_brow_to_eye", _brow("i")), ("mid_brow_to_eye", _brow("m")),
                      ("outer_brow_to_eye", _brow("o")), ("lip_corner_height", _corner_height),
-                     ("lip_corner_out", _corner_out)):
+                     ("lip_corner_out", _corner_out), ("gaze_x", _gaze(0)), ("gaze_y", _gaze(1))):
         out.update({name + k: f for k, f in _side(fn).items()})
     out["brow_to_eye"] = lambda p: _dy(_mean(p, _BROW["l"]["i"] + _BROW["l"]["m"] + _BROW["r"]["i"]
                                              + _BROW["r"]["m"]), _mean(p, _EYE["l"] + _EYE["r"]))
@@ -126,6 +135,7 @@ UNIT_CORRELATES: dict[str, tuple[str, int]] = {
     "FAP8": ("upper_lip_to_nose", +1), "FAP9": ("upper_lip_to_nose", +1),
     "FAP10": ("lower_lip_to_nose", -1), "FAP11": ("lower_lip_to_nose", -1),
     "FAP12": ("lip_corner_height_l", +1), "FAP13": ("lip_corner_height_r", +1),
+    "FAP23": ("gaze_x_l", +1), "FAP24": ("gaze_x_r", +1), "FAP25": ("gaze_y_l", -1), "FAP26": ("gaze_y_r", -1),
     "FAP19": ("lid_gap_l", -1), "FAP20": ("lid_gap_r", -1), "FAP21": ("lid_gap_l", -1), "FAP22": ("lid_gap_r", -1),
     "FAP31": ("inner_brow_to_eye_l", +1), "FAP32": ("inner_brow_to_eye_r", +1),
     "FAP33": ("mid_brow_to_eye_l", +1), "FAP34": ("mid_brow_to_eye_r", +1),
@@ -145,8 +155,6 @@ NO_CORRELATE: dict[str, str] = {
     "FAP39": _DEPTH, "FAP40": _DEPTH,
     "FAP15": "sideways jaw: the chin is a contour point, which slides with the head pose",
     "FAP18": "chin depression: the chin is a contour point, which slides with the head pose",
-    **{f"FAP{k}": "eyeball rotation: of the schemes here only mediapipe478 marks the irises (MUCT and "
-       "AFLW2000-3D have none), and a gaze correlate from them is not measured yet" for k in range(23, 27)},
     **{f"FAP{k}": "pupil dilation: mediapipe478's iris ring is the iris, not the pupil's rim" for k in (29, 30)},
     **{f"FAP{k}": "cheek lift: no landmark on the cheeks" for k in (41, 42)},
     "FAP64": "nose bend: its direction (left or right) is not fixed by the name",
