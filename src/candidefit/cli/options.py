@@ -35,7 +35,8 @@ class Fitting:
     camera: Annotated[str | None, typer.Option(
         "--camera", help="Camera: projective, pinhole or weak (default: the method's).")] = None
     focal_length: Annotated[float | None, typer.Option(
-        "--focal-length", help="Pinhole focal length in pixels (default: estimated).")] = None
+        "--focal-length",
+        help="Pinhole focal length in pixels (default: estimated; by track once, from its first frames).")] = None
     contour: Annotated[str, typer.Option(
         "--contour", help="Jaw-line landmarks: fixed, exclude or dynamic.")] = "dynamic"
 

@@ -149,7 +149,8 @@ def fit(
     image_size: tuple[int, int] | None = ImageSizeOpt,
     scheme: str = SchemeOpt,
     same_person: bool = typer.Option(False, "--same-person", help="Every photo shows one person: one shared shape "
-                                     "from all photos, then each photo fitted with it held."),
+                                     "from all photos, then each photo fitted with it held (one photo: its plain "
+                                     "fit)."),
     fitting: Fitting = Fitting(),  # the fitting options (cli/options.py)
     detection: Detection = Detection(),  # the detection options
     max_pixels: int | None = MaxPixelsOpt,
