@@ -87,6 +87,7 @@ def test_a_photo_or_landmark_file_given_alone_has_its_overlay_name_planned(tmp_p
     assert warned == [f"{photo}: {note}", f"{pts}: {note}"]
     assert plan_units([photo, pts], BatchConfig(out=str(out)), warned.append) and len(warned) == 2  # no overlays
 
+    pytest.importorskip("cv2", reason="drawing the overlay needs OpenCV (the image extra)")
     chosen = LandmarkFile(units[1].input, str(pts), 0, image=str(photo), name="chosen")
     (row,) = chosen.rows(WorkerState(model), BatchConfig(out=str(out), overlays=True))
     assert row["error"] is None
@@ -272,3 +273,25 @@ def test_each_row_names_its_overlay_file_relative_to_the_dataset(in_process, sha
         v for v in got.values() if v)
     rc, _, err = _main(capsys, *inputs, "-o", str(tmp_path / "plain"))
     assert rc == 1 and candidefit.batch.read(tmp_path / "plain")["overlay"].tolist() == [""] * 4, err
+
+
+def test_a_resume_with_overlays_of_units_fitted_without_says_they_have_none(in_process, shared_dir, tmp_path,
+                                                                            capsys):
+    """``batch IN -o OUT`` then ``batch IN -o OUT --overlays``: nothing to fit, and one warning that the
+    inputs already done have no overlays and ``--restart`` draws them (trial 2: it said nothing); a run
+    that drew them says nothing more."""
+    pytest.importorskip("cv2", reason="drawing the overlay needs OpenCV (the image extra)")
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.jpg", folder / "e.jpg")
+    out = tmp_path / "out"
+    rc, _, err = _main(capsys, str(folder), "-o", str(out), "--no-progress")
+    assert rc == 0 and _warnings(err) == [], err
+    rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--no-progress")
+    (line,) = _warnings(err)
+    assert rc == 0 and line.startswith("1 input(s) already done have no overlays") and line.endswith(
+        "--restart draws every one"), err
+    rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--restart", "--no-progress")
+    assert rc == 0 and _warnings(err) == [] and list(out.glob("_overlays/*/e_overlay.png")), err
+    rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--no-progress")
+    assert rc == 0 and _warnings(err) == [], err

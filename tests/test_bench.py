@@ -119,7 +119,7 @@ def test_run_benchmark_keys_with_a_fake_eos(monkeypatch, model, eos_dir):
     assert out["reference_ms_median"] == out["methods"]["A6-WP"]["cpu_ms_median"]
     fixed = out["proposed_fixed_contour"]
     assert out["proposed_fixed_contour_ms_median"] == fixed["cpu_ms_median"] > 0 and fixed["mse_px2_mean"] > 0
-    assert 0 < out["pose_ms_median"] < out["fit_and_pose_ms_median"]  # the pose alone, and fit + pose
+    assert 0 < out["pose_ms_median"] < out["fit_and_pose_ms_median"] == d["cpu_ms_median"]  # a fit makes its pose
     assert set(out["fit_many_faces_per_s"]) == set(out["fit_many_startup_s"]) == {"1"}
     assert out["fit_many_faces"] == 10  # the 2 faces repeated to at least 9
     assert out["fit_many_faces_per_s"]["1"] > 0 and out["fit_many_startup_s"]["1"] > 0

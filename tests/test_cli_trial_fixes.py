@@ -188,3 +188,14 @@ def test_track_frames_without_a_face_have_no_fixed_shape(shared_dir, tmp_path, c
     assert [r[0] for r in rows] == ["True"] * 4 + ["False"] * 2 + ["True"] * 2
     assert [r[1] for r in rows] == ["False", "False", "True", "True", "False", "False", "True", "True"]
     assert [r[2] for r in rows[4:6]] == ["False", "False"]
+
+
+def test_every_warning_line_names_flags_not_library_arguments(capsys):
+    """A warning the library words with its argument (``give focal_length``, camera_step's and the warm
+    start's) reaches the terminal naming the flag, as the error lines do (trial 2)."""
+    from candidefit.cli.common import warning_line
+
+    warning_line("x.jpg: face 0: camera_degenerate: ... do not determine it (give focal_length)")
+    warning_line("v.mp4: ... the feature points do not determine it; give focal_length")
+    err = capsys.readouterr().err
+    assert err.count("give --focal-length") == 2 and "focal_length" not in err.replace("--focal-length", "")

@@ -357,6 +357,7 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
     # retry_failed: also those on disk with an error row
     todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
     notes.say(job.warn, todo)
+    _say_done_without_overlays(job, [u for u in units if u not in todo])
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
     summary.units, summary.units_run = len(manifest["units"]), len(todo)
@@ -367,6 +368,15 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
+
+
+def _say_done_without_overlays(job: _Job, done: list) -> None:
+    """With ``overlays``, one warning for the units already done that have no overlay folder (fitted
+    without ``--overlays``: a resume draws none for them)."""
+    without = {u.input for u in done if u.draws_overlays and not (job.out / "_overlays" / u.input).is_dir()}
+    if job.config.overlays and without:
+        job.warn(f"{len(without)} input(s) already done have no overlays (fitted without overlays; "
+                 f"e.g. {sorted(without)[0]}): only the units fitted now get them; resume=False draws every one")
 
 
 def _retried(units, previous_units: list[dict], out: Path) -> Callable[[str], bool]:

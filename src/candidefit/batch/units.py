@@ -115,6 +115,11 @@ class WorkUnit:
         """The planning's errors this unit's rows record (reported once, as failure rows)."""
         return ()
 
+    @property
+    def draws_overlays(self) -> bool:
+        """Whether, with ``overlays``, the unit writes ``_overlays/INPUT`` (photos do)."""
+        return False
+
     def rows(self, state, config) -> list[dict[str, Any]]:
         """Fit the unit with the worker's ``state``; one row per face (failures are rows with ``error``)."""
         raise NotImplementedError
@@ -254,6 +259,10 @@ class PhotoChunk(WorkUnit):
     """Photos, each detected and fitted; ``names``: their overlay sets' names (one per photo, planned
     by :func:`candidefit.batch.plan.plan_units`; needed with ``overlays``)."""
 
+    @property
+    def draws_overlays(self) -> bool:
+        return True
+
     files: tuple[str, ...] = ()
     names: tuple[str, ...] = ()
 
@@ -291,6 +300,10 @@ class PhotoChunk(WorkUnit):
 class LandmarkFile(WorkUnit):
     """One face's landmark file with its photo beside it or the given image size; ``name``: its overlay
     set's name (planned; needed with ``overlays`` and a photo)."""
+
+    @property
+    def draws_overlays(self) -> bool:
+        return self.image is not None
 
     image: str | None = None
     image_size: tuple[int, int] | None = None

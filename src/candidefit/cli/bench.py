@@ -150,8 +150,8 @@ def _print_bench(out: dict) -> None:
         typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
                    f"workers started and warmed up before): {rates}")
     if out.get("pose_ms_median") is not None:
-        typer.echo(f"head pose (camera_step.head_pose, CPU median): {out['pose_ms_median']:.3f} ms alone, "
-                   f"{out['fit_and_pose_ms_median']:.2f} ms with DLT-S-lambda's fit")
+        typer.echo(f"head pose (CPU median): {out['pose_ms_median']:.3f} ms "
+                   f"of DLT-S-lambda's {out['fit_and_pose_ms_median']:.2f} ms a fit")
     if out["eos_ms_median"] is not None:
         typer.echo(f"eos fit_shape_and_pose on the same {out['eos_faces']} faces (CPU median): "
                    f"{out['eos_ms_median']:.2f} ms with its default contour, "

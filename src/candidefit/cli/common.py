@@ -102,7 +102,7 @@ def cli_message(exc) -> str:
 #: Library words a message names an argument with, and the flag that sets it (:func:`flagged`).
 FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
               ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
-              "a lower min_score)": "a lower --min-score)", "; give focal_length": "; give --focal-length"}
+              "a lower min_score)": "a lower --min-score)", "give focal_length": "give --focal-length"}
 
 
 def flagged(message: str) -> str:
@@ -193,8 +193,8 @@ def error_line(message: str) -> None:
 
 
 def warning_line(message: str) -> None:
-    """``candidefit: warning: MESSAGE`` as one line on stderr (:func:`stderr_line`)."""
-    stderr_line(f"candidefit: warning: {message}")
+    """``candidefit: warning: MESSAGE`` as one line on stderr (:func:`stderr_line`), in flag words (:func:`flagged`)."""
+    stderr_line(f"candidefit: warning: {flagged(message)}")
 
 
 def note_cold_kernels() -> None:

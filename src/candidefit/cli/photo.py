@@ -463,7 +463,7 @@ class _TrackJob(_Tally):
             warning_line(f"{video}: sanity-check warnings on {sum(1 for r in res.rows if r.get('warnings'))} of "
                          f"{res.n_frames} frames (" + ", ".join(f"{c} {len(f)}" for c, f in by_code.items()) + ")")
         for w in res.warnings:
-            warning_line(flagged(w))
+            warning_line(w)
         if not res.complete:
             written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
             stderr_line(f"{video}: interrupted after {res.n_frames} frames; "

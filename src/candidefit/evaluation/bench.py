@@ -103,16 +103,12 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
             "e_flip_mean": float(np.mean([t[2].diagnostics.e_flip for t in timed]))}
 
 
-def _timed_pose(fitter: Fitter, faces, repeat: int) -> dict:
+def _timed_pose(fitter: Fitter, faces, repeat: int) -> float:
     """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
-    (:func:`candidefit.fit.camera_step.head_pose` of the face's fit) and of the fit with its pose."""
-    fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
-    pose, both = [], []
-    for f in faces:
-        res = fitter.fit(f, image_size=IMAGE_SIZE)
-        pose.append(_timed_ms(lambda res=res: head_pose(res), repeat)[0])
-        both.append(_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat)[0])
-    return {"pose_ms_median": median_p90(pose)[0], "fit_and_pose_ms_median": median_p90(both)[0]}
+    (:func:`candidefit.fit.camera_step.head_pose` of the face's fit; a fit makes its pose, so the
+    fit's own time is the fit and pose's)."""
+    results = [fitter.fit(f, image_size=IMAGE_SIZE) for f in faces]
+    return median_p90(_timed_ms(lambda res=res: head_pose(res), repeat)[0] for res in results)[0]
 
 
 @contextmanager
@@ -158,7 +154,8 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
         if PROPOSED in out["methods"]:
             out["proposed_fixed_contour"] = _timed_fits(Fitter(model, scheme, method=PROPOSED, contour="fixed"),
                                                         faces, repeat)
-            out.update(_timed_pose(Fitter(model, scheme, method=PROPOSED), faces, repeat))
+            out["pose_ms_median"] = _timed_pose(Fitter(model, scheme, method=PROPOSED), faces, repeat)
+            out["fit_and_pose_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
     if PROPOSED in out["methods"]:
         out["proposed_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
         out["proposed_wall_ms_median"] = out["methods"][PROPOSED]["wall_ms_median"]
