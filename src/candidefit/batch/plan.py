@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from itertools import groupby
 from pathlib import Path
@@ -30,7 +29,7 @@ from candidefit.photo.imaging import IMAGE_SUFFIXES, VIDEO_SUFFIXES, is_image_na
 from candidefit.util.files import check_regular_file
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
-           "keep_whole_videos", "keep_photo_chunks", "repeated_inputs"]
+           "keep_whole_videos", "keep_photo_chunks"]
 
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
@@ -237,21 +236,6 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None],
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 
 
-def repeated_inputs(inputs: Iterable) -> list[tuple[str, int]]:
-    """Each input given more than once (one path: ``a.pts``, ``./a.pts``), as first given, and how many
-    times; :func:`plan_units` plans it once.
-
-    >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
-    [('a.pts', 3)]
-    """
-    sources = [os.fspath(p) for p in inputs]
-    counts = Counter(os.path.abspath(p) for p in sources)
-    first: dict[str, str] = {}
-    for p in sources:
-        first.setdefault(os.path.abspath(p), p)
-    return [(first[key], n) for key, n in counts.items() if n > 1]
-
-
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None],
                overlay_note: OverlayNote | None = None) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
@@ -265,7 +249,7 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
     seen: set[str] = set()
     given: set[str] = set()
     for source in sources:
-        if os.path.abspath(source) in given:  # given twice: planned (and warned about) once (repeated_inputs)
+        if os.path.abspath(source) in given:  # given twice: planned once (util.files.repeated_inputs warns)
             continue
         given.add(os.path.abspath(source))
         try:

@@ -16,13 +16,14 @@ from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
-from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units, repeated_inputs
+from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
 from candidefit.errors import InputError, whole_number
 from candidefit.fit.options import _real_option, merge_options
 from candidefit.util.atomic import write_file
+from candidefit.util.files import repeated_inputs
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
 from candidefit.util.workers import usable_cpus
@@ -427,7 +428,7 @@ def _planned(inputs, config) -> tuple[list, _Notes]:
     if config.group is not None and not any(isinstance(u, MuctChunk) for u in units):
         raise InputError("group 'subject' groups a MUCT table's faces, and no input is a MUCT table with a usable "
                          "face", param="group")
-    notes.lines[:0] = [f"{source}: given {n} times; fitted once" for source, n in repeated_inputs(inputs)]
+    notes.lines[:0] = repeated_inputs(inputs)
     return units, notes
 
 

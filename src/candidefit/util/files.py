@@ -96,3 +96,25 @@ def read_regular_file(path: str | Path, max_bytes: int | None, what: str, empty:
 #: Largest image (width x height) read by default (``--max-pixels``); larger ones are refused
 #: before they are decoded (:func:`candidefit.photo.imaging.read_image`).
 DEFAULT_MAX_PIXELS = 40_000_000
+
+
+def repeated_inputs(inputs) -> list[str]:
+    """One line for each input path given more than once (``a.pts``, ``./a.pts``: one file), as first
+    given, saying how many times (the callers fit it once).
+
+    >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
+    ['a.pts: given 3 times; fitted once']
+    """
+    first: dict[str, str] = {}
+    counts: dict[str, int] = {}
+    for p in map(os.fspath, inputs):
+        key = os.path.abspath(p)
+        first.setdefault(key, p)
+        counts[key] = counts.get(key, 0) + 1
+    return [f"{first[k]}: given {n} times; fitted once" for k, n in counts.items() if n > 1]
+
+
+def unique_inputs(inputs) -> list:
+    """``inputs`` without the repeats of a path (:func:`repeated_inputs`), in the order first given."""
+    seen: set[str] = set()
+    return [p for p in inputs if not ((key := os.path.abspath(os.fspath(p))) in seen or seen.add(key))]
