@@ -142,6 +142,9 @@ def test_cli_track_warns_of_a_focal_length_at_a_bound_naming_the_flag(shared_dir
 
     with open(tmp_path / "out" / "c_track.csv", newline="") as fh:
         assert [float(row["scale_or_focal"]) for row in csv.DictReader(fh)] == [7800.0] * 3
+    r = CliRunner().invoke(app, ["track", str(clip), "-o", str(tmp_path / "text"), "--no-video",
+                                 "--camera", "pinhole", "--settle-frames", "1"])  # the text output says it
+    assert r.exit_code == 0 and "face in 3 of 3 frames; focal length 7800 px held (from 3 frames)" in r.stdout
 
 
 class _LateFaceDetector(_JitteredDetector):

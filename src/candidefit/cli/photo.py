@@ -426,7 +426,8 @@ class _TrackJob(_Tally):
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
                                                 if res.files.get(k)), res.files["json"]]
-                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames; wrote " + ", ".join(files))
+                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames{_held_focal(res)}; wrote "
+                            + ", ".join(files))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file
             error_line(cli_message(exc) if live else _input_error(video, exc))
@@ -485,6 +486,14 @@ def _track_entry(res) -> dict:
         with suppress(OSError, ValueError, KeyError):  # the manifest as written is what counts; else the summary's
             d["outputs"] = json.loads(Path(files["json"]).read_text(encoding="utf-8"))["outputs"]
     return d
+
+
+def _held_focal(res) -> str:
+    """``; focal length F px held (from N frames)`` for a pinhole track that estimated it, else ""."""
+    held = res.settings.get("focal_frames")
+    if not held or res.options is None or not res.options.focal_length:
+        return ""
+    return f"; focal length {res.options.focal_length:.0f} px held (from {len(held)} frames)"
 
 
 def find_demo_images() -> Path:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
+from typing import Any
 
 from candidefit.errors import InputError
 
@@ -116,5 +117,7 @@ def repeated_inputs(inputs) -> list[str]:
 
 def unique_inputs(inputs) -> list:
     """``inputs`` without the repeats of a path (:func:`repeated_inputs`), in the order first given."""
-    seen: set[str] = set()
-    return [p for p in inputs if not ((key := os.path.abspath(os.fspath(p))) in seen or seen.add(key))]
+    first: dict[str, Any] = {}
+    for p in inputs:
+        first.setdefault(os.path.abspath(os.fspath(p)), p)
+    return list(first.values())
