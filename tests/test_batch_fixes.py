@@ -295,3 +295,20 @@ def test_a_resume_with_overlays_of_units_fitted_without_says_they_have_none(in_p
     assert rc == 0 and _warnings(err) == [] and list(out.glob("_overlays/*/e_overlay.png")), err
     rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--no-progress")
     assert rc == 0 and _warnings(err) == [], err
+
+
+def test_a_photo_given_alone_and_in_a_folder_input_is_fitted_once(in_process, shared_dir, tmp_path, capsys):
+    """``batch DIR DIR/e.jpg`` (or the photo first, or through a link to DIR): one warning naming
+    the photo and the folder, one fit (trial 2: it was fitted twice, silently)."""
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.jpg", folder / "e.jpg")
+    (tmp_path / "link").symlink_to(folder, target_is_directory=True)
+    for n, args in enumerate([(folder, folder / "e.jpg"), (folder / "e.jpg", folder),
+                              (folder, tmp_path / "link")]):
+        in_process.clear()
+        rc, _, err = _main(capsys, *map(str, args), "-o", str(tmp_path / f"out{n}"), "--no-progress")
+        assert rc == 0 and len(in_process) == 1, err
+        expected = ([f"{args[1 if n == 0 else 0]}: also in the folder input {folder.resolve()}; fitted once, "
+                     "as the folder's"] if n < 2 else [f"{folder}: given 2 times; fitted once"])
+        assert _warnings(err) == expected, err

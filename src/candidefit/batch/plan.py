@@ -236,6 +236,24 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None],
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 
 
+def _folder_holding(source: str, folders: list[str]) -> str | None:
+    """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo or video
+    ``source`` too, or None."""
+    if not folders:
+        return None
+    from candidefit.photo.outputs import is_output_image  # as _folder_files: only with a folder input
+
+    name = os.path.basename(source)
+    if os.path.isdir(source) or not (is_video_name(name) or is_image_name(name) and not is_output_image(name)):
+        return None
+    real = os.path.realpath(source)
+    for folder in folders:
+        rel = os.path.relpath(real, folder)
+        if not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts):
+            return folder
+    return None
+
+
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None],
                overlay_note: OverlayNote | None = None) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
@@ -248,10 +266,15 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
     units: list[WorkUnit] = []
     seen: set[str] = set()
     given: set[str] = set()
+    folders = [os.path.realpath(f) for f in sources if os.path.isdir(f)]
     for source in sources:
-        if os.path.abspath(source) in given:  # given twice: planned once (util.files.repeated_inputs warns)
+        if os.path.realpath(source) in given:  # given twice: planned once (util.files.repeated_inputs warns)
             continue
-        given.add(os.path.abspath(source))
+        given.add(os.path.realpath(source))
+        folder = _folder_holding(source, folders)
+        if folder is not None:
+            warn(f"{source}: also in the folder input {folder}; fitted once, as the folder's")
+            continue
         try:
             planned = _one_input(source, config, warn, note)
         except InputError as exc:  # reported by the unit's error row (once), not warned about

@@ -101,7 +101,7 @@ DEFAULT_MAX_PIXELS = 40_000_000
 
 def repeated_inputs(inputs) -> list[str]:
     """One line for each input path given more than once (``a.pts``, ``./a.pts``: one file), as first
-    given, saying how many times (the callers fit it once).
+    given, saying how many times (the callers fit it once; a link to it is the same file).
 
     >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
     ['a.pts: given 3 times; fitted once']
@@ -109,7 +109,7 @@ def repeated_inputs(inputs) -> list[str]:
     first: dict[str, str] = {}
     counts: dict[str, int] = {}
     for p in map(os.fspath, inputs):
-        key = os.path.abspath(p)
+        key = os.path.realpath(p)
         first.setdefault(key, p)
         counts[key] = counts.get(key, 0) + 1
     return [f"{first[k]}: given {n} times; fitted once" for k, n in counts.items() if n > 1]
@@ -119,5 +119,5 @@ def unique_inputs(inputs) -> list:
     """``inputs`` without the repeats of a path (:func:`repeated_inputs`), in the order first given."""
     first: dict[str, Any] = {}
     for p in inputs:
-        first.setdefault(os.path.abspath(os.fspath(p)), p)
+        first.setdefault(os.path.realpath(os.fspath(p)), p)
     return list(first.values())
