@@ -199,14 +199,3 @@ def test_every_warning_line_names_flags_not_library_arguments(capsys):
     warning_line("v.mp4: ... the feature points do not determine it; give focal_length")
     err = capsys.readouterr().err
     assert err.count("give --focal-length") == 2 and "focal_length" not in err.replace("--focal-length", "")
-
-
-def test_fit_of_one_photo_given_twice_fits_it_once_and_says_so(shared_dir, tmp_path, capsys):
-    """``fit a.jpg DIR/../a.jpg`` (one file): one warning, one fit, one output set (it wrote ``a-2``
-    too, and ``--same-person`` took the photo as two views; trial 2)."""
-    pytest.importorskip("dlib")
-    photo = shared_dir / "images" / "obama.jpg"
-    again = shared_dir / "images" / ".." / "images" / "obama.jpg"
-    code, out, err = _run(capsys, ["fit", photo, again, "-o", tmp_path / "o", "--json"])
-    assert code == 0 and f"candidefit: warning: {photo}: given 2 times; fitted once" in err.splitlines()
-    assert sorted(p.name for p in (tmp_path / "o").glob("*.json")) == ["obama.json"]

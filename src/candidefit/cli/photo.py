@@ -52,7 +52,6 @@ from candidefit.cli.options import (
 )
 from candidefit.cli.person import check_same_person, hold_shared_shape, parse_identity
 from candidefit.errors import CandidefitError, FitError, InputError
-from candidefit.util.files import repeated_inputs, unique_inputs
 from candidefit.util.paths import stored_path
 from candidefit.util.signals import signal_of
 
@@ -174,9 +173,6 @@ def fit(
         raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
     check_gltf(gltf)
     images = _fit_photos(images, image, image_size, landmarks)
-    for line in repeated_inputs(images or []):  # one photo given twice: fitted (and a --same-person view) once
-        warning_line(line)
-    images = unique_inputs(images) if images else images
     if same_person:
         check_same_person(all_faces, landmarks)
     detection.check()  # the same check, whatever the input

@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import stat
 from pathlib import Path
-from typing import Any
 
 from candidefit.errors import InputError
 
@@ -101,7 +100,7 @@ DEFAULT_MAX_PIXELS = 40_000_000
 
 def repeated_inputs(inputs) -> list[str]:
     """One line for each input path given more than once (``a.pts``, ``./a.pts``: one file), as first
-    given, saying how many times (the callers fit it once; a link to it is the same file).
+    given, saying how many times (``batch`` fits it once; a link to it is the same file).
 
     >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
     ['a.pts: given 3 times; fitted once']
@@ -113,11 +112,3 @@ def repeated_inputs(inputs) -> list[str]:
         first.setdefault(key, p)
         counts[key] = counts.get(key, 0) + 1
     return [f"{first[k]}: given {n} times; fitted once" for k, n in counts.items() if n > 1]
-
-
-def unique_inputs(inputs) -> list:
-    """``inputs`` without the repeats of a path (:func:`repeated_inputs`), in the order first given."""
-    first: dict[str, Any] = {}
-    for p in inputs:
-        first.setdefault(os.path.realpath(os.fspath(p)), p)
-    return list(first.values())
