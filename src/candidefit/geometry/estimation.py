@@ -125,9 +125,7 @@ def _rotations_of_rows(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``M``'s singular values (..., 2); one stacked SVD."""
     U, sv, Vt = np.linalg.svd(M, full_matrices=False)
     R2 = U @ Vt
-    u, v = R2[..., 0, :], R2[..., 1, :]
-    third = u[..., [1, 2, 0]] * v[..., [2, 0, 1]] - u[..., [2, 0, 1]] * v[..., [1, 2, 0]]  # u × v (np.cross: 2× slower)
-    return np.concatenate([R2, third[..., None, :]], axis=-2), sv
+    return np.concatenate([R2, np.cross(R2[..., 0, :], R2[..., 1, :])[..., None, :]], axis=-2), sv
 
 
 def affine_camera(X: np.ndarray, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
