@@ -1,0 +1,89 @@
+"""Can one standard-error formula cover the head angles of both AFLW2000-3D landmark sets?
+(issue 21, item 3: the truth within ±1.96 SE for 90-98% of the faces.)
+
+    .venv/bin/python docs/scripts/pose_se_frontier.py [--aflw ../shared/aflw2000] [--faces N]
+
+Fits DLT-S-lambda (the default) to the protocol faces of both sets, splits each head-pose standard
+error into its terms (the normal equations ``σ_NE``, the depth derivative ``∂θ/∂k``; see
+:func:`candidefit.geometry.head_pose.head_pose`), prints the coverage of today's constants, the
+residuals that set ``σ_NE`` per set, and the constants ``(factor, floor, depth SD)`` of a grid whose
+worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from candidefit.evaluation.aflw import _head_angles_of
+from candidefit.evaluation.aflw_data import (aflw_angles, aflw_pose_of_result, angle_error_deg,
+                                             default_aflw_dir, protocol_faces, read_aflw)
+from candidefit.fit.camera_step import DEPTH_SD, R_HEAD, SE_FLOOR_DEG, SE_INFLATION
+from candidefit.fit.fitter import Fitters
+from candidefit.geometry.head_pose import head_pose
+from candidefit.model.lookup import load_model
+
+BAND = (90.0, 98.0)
+
+
+def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float, float]]:
+    """Per landmark set: ``(set, |error|°, σ_NE°, |∂θ/∂k|°, fit RMSE px, read-off RMSE px)``."""
+    out = []
+    w, h = face.image_size
+    f, pp = float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)  # what the fit's head pose uses
+    truth = _head_angles_of(face.pose.yaw, face.pose.pitch, face.pose.roll)
+    for name, lm in face.landmarks.items():
+        res = fitters.fit_landmarks(lm, "ibug68", image_size=face.image_size, method="DLT-S-lambda")
+        X, x = res.mesh.rigid_points, res.mesh.landmarks
+        keep = np.all(np.isfinite(X), axis=1)
+        X, x = X[keep], x[keep]
+        ne = head_pose(X, x, f, pp, frame=R_HEAD).standard_errors
+        dk = head_pose(X, x, f, pp, frame=R_HEAD, se_factor=0.0, depth_sd=1.0).standard_errors
+        pose = head_pose(X, x, f, pp)
+        cam = pose.camera  # the scaled-orthographic read-off lifted to depth f / s: x = s·R[:2]·X + t
+        s = f / cam.t[2]
+        fitted = s * (X @ cam.R[:2].T) + s * cam.t[:2] + np.asarray(pp)
+        rig = float(np.sqrt(np.mean(np.sum((x - fitted) ** 2, axis=1))))
+        err = angle_error_deg(_head_angles_of(*aflw_angles(aflw_pose_of_result(res))), truth)
+        out.append((name, np.abs(err), ne, dk, res.diagnostics.reprojection_rmse_px, rig))
+    return out
+
+
+def coverage(err, ne, dk, factor, floor, depth) -> np.ndarray:
+    """Per angle, % of faces with ``|error| ≤ 1.96 SE`` for ``SE² = (factor·σ_NE)² + floor² + (depth·∂θ/∂k)²``."""
+    se = np.sqrt((factor * ne) ** 2 + floor**2 + (depth * dk) ** 2)
+    return 100.0 * np.mean(err <= 1.96 * se, axis=0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--aflw", type=Path, default=None)
+    ap.add_argument("--faces", type=int, default=None)
+    args = ap.parse_args()
+    data = read_aflw(args.aflw or default_aflw_dir(), ("pt3d68", "reannotated"), print)
+    fitters = Fitters(load_model())
+    rows = [r for face in protocol_faces(data.faces, args.faces) for r in face_terms(fitters, face)]
+    sets = {}
+    for name in ("pt3d68", "reannotated"):
+        rs = [r for r in rows if r[0] == name]
+        sets[name] = tuple(np.array([r[i] for r in rs]) for i in range(1, 6))
+        err, ne, dk, fit, rig = sets[name]
+        print(f"{name}: {len(rs)} faces; median |error| {np.median(err, 0).round(2)}°, σ_NE {np.median(ne, 0).round(2)}°; "
+              f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px")
+        print(f"  coverage now (×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth {DEPTH_SD}): "
+              f"{coverage(err, ne, dk, SE_INFLATION, SE_FLOOR_DEG, DEPTH_SD).round(1)} %")
+    grid = itertools.product(np.arange(0.5, 3.01, 0.1), np.arange(0.0, 3.01, 0.25), np.arange(0.0, 0.301, 0.025))
+    scored = []
+    for c in grid:
+        cov = np.concatenate([coverage(*sets[n][:3], *c) for n in sets])
+        scored.append((max(float(np.max(cov - BAND[1])), float(np.max(BAND[0] - cov))), c, cov))
+    miss, (factor, floor, depth), cov = min(scored, key=lambda t: t[0])
+    print(f"best grid point: ×{factor:.1f}, floor {floor:.2f}°, depth {depth:.3f}: coverage pt3d68 "
+          f"{cov[:3].round(1)}, re-annotated {cov[3:].round(1)} %; worst miss of {BAND} {miss:.1f} points")
+
+
+if __name__ == "__main__":
+    main()
