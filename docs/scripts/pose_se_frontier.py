@@ -5,9 +5,9 @@
 
 Fits DLT-S-lambda (the default) to the protocol faces of both sets, splits each head-pose standard
 error into its terms (the normal equations ``σ_NE``, the depth derivative ``∂θ/∂k``; see
-:func:`candidefit.geometry.head_pose.head_pose`), prints the coverage of today's constants, the
-residuals that set ``σ_NE`` per set, and the constants ``(factor, floor, depth SD)`` of a grid whose
-worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest.
+:func:`candidefit.geometry.head_pose.head_pose`), prints the coverage of today's constants,
+the residuals that set ``σ_NE`` per set (their size and roughness), and the constants ``(factor,
+floor, depth SD)`` of a grid whose worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest.
 """
 
 from __future__ import annotations
@@ -19,18 +19,38 @@ from pathlib import Path
 import numpy as np
 
 from candidefit.evaluation.aflw import _head_angles_of
-from candidefit.evaluation.aflw_data import (aflw_angles, aflw_pose_of_result, angle_error_deg,
-                                             default_aflw_dir, protocol_faces, read_aflw)
+from candidefit.evaluation.aflw_data import (
+    aflw_angles,
+    aflw_pose_of_result,
+    angle_error_deg,
+    default_aflw_dir,
+    protocol_faces,
+    read_aflw,
+)
 from candidefit.fit.camera_step import DEPTH_SD, R_HEAD, SE_FLOOR_DEG, SE_INFLATION
 from candidefit.fit.fitter import Fitters
 from candidefit.geometry.head_pose import head_pose
 from candidefit.model.lookup import load_model
 
 BAND = (90.0, 98.0)
+#: The iBUG-68 point chains (jaw, brows, nose bridge and base, eyes and mouth closed) whose
+#: neighbours' residual difference measures how rough (point by point independent) a residual is.
+CHAINS = [range(0, 17), range(17, 22), range(22, 27), range(27, 31), range(31, 36), [*range(36, 42), 36],
+          [*range(42, 48), 42], [*range(48, 60), 48], [*range(60, 68), 60]]
+
+
+def roughness(residual: np.ndarray, points) -> float:
+    """RMS of the difference of neighbouring points' residuals along :data:`CHAINS` (pixels)."""
+    at = {int(p): i for i, p in enumerate(points)}
+    pairs = [(at[a], at[b]) for ch in CHAINS for a, b in zip(list(ch)[:-1], list(ch)[1:], strict=True)
+             if a in at and b in at]
+    d = residual[[i for i, _ in pairs]] - residual[[j for _, j in pairs]]
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
 
 
 def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float, float]]:
-    """Per landmark set: ``(set, |error|°, σ_NE°, |∂θ/∂k|°, fit RMSE px, read-off RMSE px)``."""
+    """Per landmark set: ``(set, |error|°, σ_NE°, |∂θ/∂k|°, fit RMSE px, read-off RMSE px, the fit
+    residual's :func:`roughness` px)``."""
     out = []
     w, h = face.image_size
     f, pp = float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)  # what the fit's head pose uses
@@ -48,7 +68,8 @@ def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray
         fitted = s * (X @ cam.R[:2].T) + s * cam.t[:2] + np.asarray(pp)
         rig = float(np.sqrt(np.mean(np.sum((x - fitted) ** 2, axis=1))))
         err = angle_error_deg(_head_angles_of(*aflw_angles(aflw_pose_of_result(res))), truth)
-        out.append((name, np.abs(err), ne, dk, res.diagnostics.reprojection_rmse_px, rig))
+        rough = roughness(res.mesh.landmarks - res.mesh.projected_landmarks, fitters.get().scheme.point_indices)
+        out.append((name, np.abs(err), ne, dk, res.diagnostics.reprojection_rmse_px, rig, rough))
     return out
 
 
@@ -69,10 +90,12 @@ def main() -> None:
     sets = {}
     for name in ("pt3d68", "reannotated"):
         rs = [r for r in rows if r[0] == name]
-        sets[name] = tuple(np.array([r[i] for r in rs]) for i in range(1, 6))
-        err, ne, dk, fit, rig = sets[name]
-        print(f"{name}: {len(rs)} faces; median |error| {np.median(err, 0).round(2)}°, σ_NE {np.median(ne, 0).round(2)}°; "
-              f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px")
+        sets[name] = tuple(np.array([r[i] for r in rs]) for i in range(1, 7))
+        err, ne, dk, fit, rig, rough = sets[name]
+        print(f"{name}: {len(rs)} faces; median |error| {np.median(err, 0).round(2)}°, "
+              f"σ_NE {np.median(ne, 0).round(2)}°; "
+              f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px, "
+              f"roughness of the fit's residual {np.median(rough):.2f} px")
         print(f"  coverage now (×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth {DEPTH_SD}): "
               f"{coverage(err, ne, dk, SE_INFLATION, SE_FLOOR_DEG, DEPTH_SD).round(1)} %")
     grid = itertools.product(np.arange(0.5, 3.01, 0.1), np.arange(0.0, 3.01, 0.25), np.arange(0.0, 0.301, 0.025))
