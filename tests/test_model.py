@@ -592,3 +592,12 @@ def test_derived_names_and_used_vertices_are_computed_once_per_model(model, monk
     assert used is fresh.used_vertices and used.size == 104 and not used.flags.writeable
     renamed = dataclasses.replace(model, animation_unit_names=("FAP 3 open jaw",) + model.animation_unit_names[1:])
     assert renamed.animation_unit_ids[0] == "FAP3" and fresh.animation_unit_ids[0] == "AUV0"
+
+
+def test_a_long_offending_line_is_quoted_short(tmp_path):
+    """An error quotes at most about 40 characters of the offending text (a one-line file of
+    megabytes gave a message as long as the file)."""
+    exc = raises_at(write(tmp_path, "1 2 3 " * 100_000), 1)
+    assert len(exc.message) < 200 and "..." in exc.message
+    exc = raises_at(write(tmp_path, "# VERTEX LIST:\n" + "x" * 50_000 + "\n", "b.wfm"), 2)
+    assert len(exc.message) < 200

@@ -24,6 +24,7 @@ from candidefit.errors import InputError
 from candidefit.model.candide import CandideModel
 from candidefit.util.atomic import write_file
 from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
+from candidefit.util.text import _show
 
 __all__ = ["read_wfm", "parse_wfm", "write_wfm", "format_wfm"]
 
@@ -88,7 +89,7 @@ class _Lines:
             if raw.startswith("#"):
                 header = _section_name(raw)
                 if header is not None:
-                    raise self.error(f"truncated section: expected {what}, found section header {raw!r}", self.i)
+                    raise self.error(f"truncated section: expected {what}, found section header {_show(raw)}", self.i)
                 comments.append((self.i, raw[1:].strip()))
                 continue
             return self.i, raw, comments
@@ -104,27 +105,27 @@ def _section_name(raw: str) -> str | None:
 def _floats(lines: _Lines, lineno: int, raw: str, n: int, what: str) -> list[float]:
     parts = raw.split()
     if len(parts) != n:
-        raise lines.error(f"expected {n} numbers for {what}, found {len(parts)}: {raw!r}", lineno)
+        raise lines.error(f"expected {n} numbers for {what}, found {len(parts)}: {_show(raw)}", lineno)
     out = []
     for p in parts:
         if p.lower() in _NONFINITE:
-            raise lines.error(f"non-finite number in {what}: {p!r}", lineno)
+            raise lines.error(f"non-finite number in {what}: {_show(p)}", lineno)
         if not _FLOAT_RE.fullmatch(p):
-            raise lines.error(f"not a number in {what}: {p!r}", lineno)
+            raise lines.error(f"not a number in {what}: {_show(p)}", lineno)
         v = float(p)
         if not math.isfinite(v):
-            raise lines.error(f"number out of range in {what}: {p!r}", lineno)
+            raise lines.error(f"number out of range in {what}: {_show(p)}", lineno)
         out.append(v)
     return out
 
 
 def _int(lines: _Lines, lineno: int, tok: str, what: str) -> int:
     if not _INT_RE.fullmatch(tok):
-        raise lines.error(f"expected an integer for {what}, found {tok!r}", lineno)
+        raise lines.error(f"expected an integer for {what}, found {_show(tok)}", lineno)
     try:
         return int(tok)
     except ValueError:  # more digits than Python converts
-        raise lines.error(f"integer too large for {what}: {tok[:20]!r}...", lineno) from None
+        raise lines.error(f"integer too large for {what}: {_show(tok)}", lineno) from None
 
 
 def _count(lines: _Lines, what: str, line: tuple[int, str] | None = None) -> int:
@@ -132,7 +133,7 @@ def _count(lines: _Lines, what: str, line: tuple[int, str] | None = None) -> int
     lineno, raw = line or lines.next_data(f"the number of {what}")[:2]
     parts = raw.split()
     if len(parts) != 1:
-        raise lines.error(f"expected the number of {what}, found {raw!r}", lineno)
+        raise lines.error(f"expected the number of {what}, found {_show(raw)}", lineno)
     n = _int(lines, lineno, parts[0], f"the number of {what}")
     if n < 0:
         raise lines.error(f"negative number of {what}: {n}", lineno)
@@ -159,24 +160,24 @@ def _read_units(lines: _Lines, n_vertices: int, what: str):
         lineno, raw, comments = lines.next_data(f"{what} {u + 1} of {n_units}")
         if not any(c for _, c in comments):
             raise lines.error(f"{what} {u + 1} of {n_units} has no name comment line "
-                              f"(the previous unit's vertex count too small?): {raw!r}", lineno)
+                              f"(the previous unit's vertex count too small?): {_show(raw)}", lineno)
         name, fap = _unit_name(comments)
-        k = _count(lines, f"vertices of unit {name!r}", (lineno, raw))
+        k = _count(lines, f"vertices of unit {_show(name)}", (lineno, raw))
         col = np.zeros(3 * n_vertices)
         for e in range(k):
-            ln, r, _c = lines.next_data(f"vertex displacement {e + 1} of {k} of unit {name!r}")
+            ln, r, _c = lines.next_data(f"vertex displacement {e + 1} of {k} of unit {_show(name)}")
             parts = r.split()
             if len(parts) != 4:
-                raise lines.error(f"expected 'vertex dx dy dz' (entry {e + 1} of {k} of unit {name!r}; "
-                                  f"its vertex count too large?), found {r!r}", ln)
-            v = _int(lines, ln, parts[0], f"the vertex index in unit {name!r}")
+                raise lines.error(f"expected 'vertex dx dy dz' (entry {e + 1} of {k} of unit {_show(name)}; "
+                                  f"its vertex count too large?), found {_show(r)}", ln)
+            v = _int(lines, ln, parts[0], f"the vertex index in unit {_show(name)}")
             if not 0 <= v < n_vertices:
-                raise lines.error(f"vertex index {v} out of range 0..{n_vertices - 1} in unit {name!r}", ln)
-            d = _floats(lines, ln, " ".join(parts[1:]), 3, f"unit {name!r}")
+                raise lines.error(f"vertex index {v} out of range 0..{n_vertices - 1} in unit {_show(name)}", ln)
+            d = _floats(lines, ln, " ".join(parts[1:]), 3, f"unit {_show(name)}")
             with np.errstate(over="ignore"):
                 col[3 * v: 3 * v + 3] += d
             if not np.all(np.isfinite(col[3 * v: 3 * v + 3])):
-                raise lines.error(f"displacements of vertex {v} in unit {name!r} add up to infinity", ln)
+                raise lines.error(f"displacements of vertex {v} in unit {_show(name)} add up to infinity", ln)
         names.append(name)
         fap_units.append(fap)
         columns.append(col)
@@ -189,7 +190,7 @@ def _read_parameters(lines: _Lines, n_units: int, what: str) -> np.ndarray:
     for _j, ln, r in _items(lines, what, f"{what} entry"):
         parts = r.split()
         if len(parts) != 2:
-            raise lines.error(f"expected 'unit value' in {what}, found {r!r}", ln)
+            raise lines.error(f"expected 'unit value' in {what}, found {_show(r)}", ln)
         u = _int(lines, ln, parts[0], f"the unit index in {what}")
         if not 0 <= u < n_units:
             raise lines.error(f"unit index {u} out of range 0..{n_units - 1} in {what}", ln)
@@ -217,7 +218,7 @@ def _read_triangles(lines: _Lines, n_v: int) -> np.ndarray:
     for j, ln, r in _items(lines, "triangles", "triangle"):
         parts = r.split()
         if len(parts) != 3:
-            raise lines.error(f"expected 3 vertex indices for triangle {j}, found {r!r}", ln)
+            raise lines.error(f"expected 3 vertex indices for triangle {j}, found {_show(r)}", ln)
         idx = [_int(lines, ln, p, f"a vertex index of triangle {j}") for p in parts]
         for v in idx:
             if not 0 <= v < n_v:
@@ -238,9 +239,9 @@ def _read_global_motion(lines: _Lines) -> np.ndarray:
 def _read_section(lines: _Lines, sec: str, raw: str, found: dict[str, Any]) -> None:
     """Read section ``sec`` (header line ``raw``) into ``found``."""
     if sec in found:
-        raise lines.error(f"section {raw!r} appears twice", lines.i)
+        raise lines.error(f"section {_show(raw)} appears twice", lines.i)
     if sec not in ("end", "vertices") and "vertices" not in found:
-        raise lines.error(f"section {raw!r} before the vertex list", lines.i)
+        raise lines.error(f"section {_show(raw)} before the vertex list", lines.i)
     if sec == "vertices":
         found[sec] = _read_vertices(lines)
     elif sec == "faces":
@@ -252,7 +253,7 @@ def _read_section(lines: _Lines, sec: str, raw: str, found: dict[str, Any]) -> N
     elif sec in ("animation_parameters", "shape_parameters"):
         units = sec.replace("parameters", "units")
         if units not in found:
-            raise lines.error(f"section {raw!r} before the {units.replace('_', ' ')} list", lines.i)
+            raise lines.error(f"section {_show(raw)} before the {units.replace('_', ' ')} list", lines.i)
         found[sec] = _read_parameters(lines, found[units].shape[1], sec.replace("_", " "))
     elif sec == "texture":  # its raw lines, kept for writing the file back
         found[sec] = tuple(r for _j, _ln, r in _items(lines, "texture items", "texture item"))
@@ -274,7 +275,7 @@ def _check_complete(lines: _Lines, found: dict[str, Any]) -> None:
         raw = lines.lines[lines.i].strip()
         lines.i += 1
         if raw and not raw.startswith("#"):
-            raise lines.error(f"data after '# END OF FILE': {raw!r}", lines.i)
+            raise lines.error(f"data after '# END OF FILE': {_show(raw)}", lines.i)
 
 
 def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel:
@@ -289,7 +290,8 @@ def parse_wfm(text: str | bytes, path: str | Path | None = None) -> CandideModel
         raw = lines.lines[lines.i].strip()
         lines.i += 1
         if raw and not raw.startswith("#"):
-            raise lines.error(f"unexpected data line outside any section (an item count too small?): {raw!r}", lines.i)
+            raise lines.error("unexpected data line outside any section (an item count too small?): "
+                              f"{_show(raw)}", lines.i)
         sec = _section_name(raw) if raw else None
         if sec is not None:
             _read_section(lines, sec, raw, found)
