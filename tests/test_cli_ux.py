@@ -555,11 +555,13 @@ def test_evaluation_times_exclude_a_workers_first_fits(shared_dir, model):
     (["batch", "{pts}", "-o", "{tmp}/B", "--image-size", 0, 10],
      "--image-size must be two whole numbers (width, height) in [1, 1e+06] pixels, got 0 10"),
     (["fit", "--landmarks", "{pts}", "--image-size", "640x480"],  # then -o: not Typer's words, the value named
-     "--image-size takes two numbers: --image-size W H (width, height in pixels), got 640x480"),
+     "--image-size takes two whole numbers: --image-size W H (width, height in pixels), got 640x480"),
     (["fit", "--landmarks", "{pts}", "-o", "{tmp}/o", "--image-size", "640x480"],
-     "--image-size takes two numbers: --image-size W H (width, height in pixels), got 640x480"),
+     "--image-size takes two whole numbers: --image-size W H (width, height in pixels), got 640x480"),
     (["batch", "{pts}", "-o", "{tmp}/B", "--image-size", 640, "abc"],
-     "--image-size takes two numbers: --image-size W H (width, height in pixels), got 640 abc"),
+     "--image-size takes two whole numbers: --image-size W H (width, height in pixels), got 640 abc"),
+    (["fit", "--landmarks", "{pts}", "--image-size", "1e7", 5],  # a float where Typer wants an int
+     "--image-size takes two whole numbers: --image-size W H (width, height in pixels), got 1e7 5"),
     (["track", "{tmp}/clip.mp4", "--smooth", 2], "--smooth must be in (0, 1], got 2.0"),
     (["track", "{tmp}/clip.mp4", "--settle-frames", -3], "--settle-frames must be a whole number >= 1, got -3"),
 ])

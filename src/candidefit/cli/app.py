@@ -313,7 +313,8 @@ def _usage_error(exc: Any, argv: list[str]) -> str | None:
     if "--image-size" in option:  # not Typer's words on one number: what was given, and how
         k = argv.index("--image-size") + 1 if "--image-size" in argv else len(argv)
         given = " ".join(takewhile(lambda t: t[:1] != "-" or t[1:2].isdigit(), argv[k:k + 2]))
-        return f"--image-size takes two numbers: --image-size W H (width, height in pixels), got {given or 'none'}"
+        return (f"--image-size takes two whole numbers: --image-size W H (width, height in pixels), got "
+                f"{given or 'none'}")
     if any(cls.__name__ == "NoArgsIsHelpError" for cls in type(exc).__mro__):  # Click's 'no arguments: the help'
         if message:  # plain Click formats the help into the message; Typer's rich help is printed already
             sys.stdout.write(message + "\n")
