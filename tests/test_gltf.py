@@ -37,7 +37,7 @@ from candidefit.io.tables import (  # noqa: E402
     short_columns,
 )
 from candidefit.model.frame import R_HEAD  # noqa: E402
-from candidefit.photo.openface import au_intensities, openface_columns  # noqa: E402
+from candidefit.photo.openface import au_intensities, openface_columns, video_neutral  # noqa: E402
 from candidefit.photo.rows import POSE_SE_COLUMNS, se_columns  # noqa: E402
 
 
@@ -281,8 +281,9 @@ def test_track_video_writes_glb_openface_and_short_table(shared_dir, model, tmp_
     assert [r["success"] for r in of] == ["1", "1", "0", "1", "1"]
     assert [float(r["AU26_r"]) for r in of] == pytest.approx([r["AU26_r"] for r in res.openface_table], abs=0.006)
     assert {float(v) for k, v in of[2].items() if k not in ("frame", "timestamp")} == {0.0}  # failed: zeros
-    a = [res.rows[4][f"animation:{n}"] for n in model.animation_unit_names]
-    assert float(of[4]["AU26_r"]) == pytest.approx(au_intensities(model, np.array(a))[26], abs=0.006)
+    a = [[r[f"animation:{n}"] for n in model.animation_unit_names] if r["face_found"] else None for r in res.rows]
+    zero = video_neutral(model, [None if x is None else np.array(x) for x in a])  # the video's own neutral
+    assert float(of[4]["AU26_r"]) == pytest.approx(au_intensities(model, np.array(a[4]), zero)[26], abs=0.006)
     assert float(of[4]["x_8"]) == pytest.approx(det.landmarks[8, 0], abs=0.06)
     c = read_glb(out / "clip_track.glb")
     assert res.to_gltf(out / "again" / "x.glb", model).read_bytes() == (out / "clip_track.glb").read_bytes()
@@ -344,7 +345,7 @@ def test_track_without_faces_writes_no_glb(model, tmp_path, monkeypatch):
         out = tracking._TrackWriter(clip, tmp_path / folder, "x", 25.0, model, track)
         loop = SimpleNamespace(rows=rows, fixed_shape=None, openface=[], openface_columns=[])
         with out.fset as target:
-            out._write_files(target, "x", loop, files, warns)
+            out._write_files(target, "x", loop, files, warns, [])
             target.discard()
         return files, warns
 

@@ -25,6 +25,7 @@ from candidefit.photo.openface import (
     openface_euler,
     openface_header,
     openface_row,
+    with_video_neutral,
 )
 from candidefit.photo.pipeline import FaceFit
 
@@ -171,3 +172,19 @@ def test_fit_openface_writes_the_header(model, shared_dir, tmp_path):
     assert re.fullmatch(r"\d+\.\d", row["x_0"])
     assert all(0 <= float(row[f"AU{a:02d}_r"]) <= 5 for a in AU_MEASURES)
     assert main(["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "--openface"]) == 2
+
+
+def test_a_video_measures_each_au_from_its_own_median_frame(model):
+    """track's OpenFace rows: each AU's zero is the video's median frame (the person's neutral), so a
+    face whose expression holds reads 0 and a blink in it is present, whatever MUCT's zero is."""
+    held = np.zeros(model.n_animation_units)
+    held[model.animation_unit_index("AUV6")] = 0.2  # a face whose lids rest lower than MUCT's median
+    blink = held.copy()
+    blink[model.animation_unit_index("AUV6")] = 0.9
+    assert au_intensities(model, held)[45] > 1  # MUCT's zero: 'present' on every frame
+    rows = [{"success": 1, "AU45_r": -1.0, "AU45_c": -1}, *({"success": s} for s in (1, 1, 0, 1))]
+    out = with_video_neutral(model, rows, [held, held, held, None, blink])
+    assert [r.get("AU45_c") for r in out] == [0, 0, 0, None, 1]
+    assert out[0]["AU45_r"] == 0.0 and out[4]["AU45_r"] == pytest.approx(5 * 0.7, abs=0.4)
+    assert all(out[0][f"AU{au:02d}_r"] == 0.0 for au in (1, 4, 12, 25, 26))  # every AU's zero: the held face
+    assert rows[0]["AU45_r"] == -1.0  # the rows given are not changed

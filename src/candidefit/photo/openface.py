@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from candidefit.photo.pipeline import FaceFit
 
 __all__ = ["OPENFACE_AUS_R", "OPENFACE_AUS_C", "openface_header", "openface_columns", "openface_row", "openface_csv",
-           "openface_euler", "openface_confidence", "au_intensities", "mm_per_unit", "AU_MEASURES",
+           "openface_euler", "openface_confidence", "au_measures", "au_intensities", "video_neutral",
+           "with_video_neutral", "mm_per_unit", "AU_MEASURES",
            "BIOCULAR_WIDTH_MM"]
 
 #: The AUs whose intensity (``AUxx_r``, 0-5) OpenFace 2.0 writes, in its order.
@@ -111,9 +112,15 @@ def _au_weights(model: CandideModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.array(rows), np.array(neutral), np.array(full, dtype=float)
 
 
-def au_intensities(model: CandideModel, a: np.ndarray) -> dict[int, float]:
+def au_measures(model: CandideModel, a: np.ndarray) -> np.ndarray:
+    """The measures ``m`` of the AUs of :data:`AU_MEASURES` (in its order; model units) of actions
+    ``a`` (K,), or of each row of ``a`` (F, K)."""
+    return np.asarray(a, dtype=float) @ _au_weights(model)[0].T
+
+
+def au_intensities(model: CandideModel, a: np.ndarray, neutral: np.ndarray | None = None) -> dict[int, float]:
     """OpenFace-scale intensities (0-5) of the AUs of :data:`AU_MEASURES` for actions ``a``
-    (``5·(m − neutral)/full``, clipped).
+    (``5·(m − neutral)/full``, clipped; ``neutral`` default: the MUCT median of each measure).
 
     >>> from candidefit.model.lookup import load_model
     >>> m = load_model()
@@ -122,9 +129,44 @@ def au_intensities(model: CandideModel, a: np.ndarray) -> dict[int, float]:
     >>> round(r[45], 2), r[26]  # 2.5 for the unit, 0.16 as MUCT's median lids are more open
     (2.66, 0.0)
     """
-    W, neutral, full = _au_weights(model)
-    r = np.clip(5.0 * (W @ np.asarray(a, dtype=float) - neutral) / full, 0.0, 5.0)
+    _, muct, full = _au_weights(model)
+    zero = muct if neutral is None else np.asarray(neutral, dtype=float)
+    r = np.clip(5.0 * (au_measures(model, a) - zero) / full, 0.0, 5.0)
     return {au: float(v) for au, v in zip(AU_MEASURES, r, strict=True)}
+
+
+def video_neutral(model: CandideModel, actions: Sequence[np.ndarray | None]) -> np.ndarray | None:
+    """Each AU's zero in a video: the median of its measure over the frames with a face (``actions``
+    per frame, None: no face), the person's own neutral, as OpenFace 2.0's offline correction of
+    its dynamic models shifts each AU by the person's own level; None without a face.
+
+    >>> from candidefit.model.lookup import load_model
+    >>> m = load_model()
+    >>> closed = np.zeros(m.n_animation_units); closed[m.animation_unit_index("AUV6")] = 0.5
+    >>> zero = video_neutral(m, [np.zeros(m.n_animation_units)] * 3 + [closed, None])
+    >>> round(au_intensities(m, closed, zero)[45], 2), au_intensities(m, np.zeros(m.n_animation_units), zero)[45]
+    (2.5, 0.0)
+    """
+    found = [a for a in actions if a is not None]
+    return np.median(au_measures(model, np.array(found)), axis=0) if found else None
+
+
+def _set_aus(out: dict[str, Any], model: CandideModel, a: np.ndarray, neutral: np.ndarray | None) -> None:
+    """The ``AUxx_r`` and ``AUxx_c`` columns of ``out`` for actions ``a`` (:func:`au_intensities`)."""
+    for au, v in au_intensities(model, a, neutral).items():
+        out[f"AU{au:02d}_r"] = v
+        out[f"AU{au:02d}_c"] = int(v >= PRESENT_FROM)
+
+
+def with_video_neutral(model: CandideModel, rows: Sequence[dict], actions: Sequence[np.ndarray | None]) -> list[dict]:
+    """The OpenFace ``rows`` of a video's frames (:func:`openface_row`) with the AU columns of the
+    frames' ``actions`` (None: no face) measured from the video's own neutral (:func:`video_neutral`)."""
+    neutral = video_neutral(model, actions)
+    out = [dict(r) for r in rows]
+    for row, a in zip(out, actions, strict=True):
+        if a is not None and row.get("success"):
+            _set_aus(row, model, a, neutral)
+    return out
 
 
 def openface_euler(R: np.ndarray) -> tuple[float, float, float]:
@@ -174,10 +216,7 @@ def openface_row(model: CandideModel, columns: Sequence[str], frame: int, time_s
     if "x_0" in out and face.scheme == "ibug68":
         for i, (x, y) in enumerate(np.asarray(face.landmarks, dtype=float)[:68]):
             out[f"x_{i}"], out[f"y_{i}"] = float(x), float(y)
-    a = face.result.parameters.a if animation is None else animation
-    for au, v in au_intensities(model, a).items():
-        out[f"AU{au:02d}_r"] = v
-        out[f"AU{au:02d}_c"] = int(v >= PRESENT_FROM)
+    _set_aus(out, model, face.result.parameters.a if animation is None else animation, None)
     return out
 
 

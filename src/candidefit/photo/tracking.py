@@ -27,7 +27,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 from candidefit.photo.detect import NMS_IOU, BoxLandmarker, box_iou
 from candidefit.photo.imaging import VideoOverlayWriter, draw_overlay, is_image_name, iter_video_frames, mesh_edges
-from candidefit.photo.openface import openface_columns, openface_csv, openface_row
+from candidefit.photo.openface import openface_columns, openface_csv, openface_row, with_video_neutral
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
 from candidefit.photo.rows import frame_row, frame_warnings, table_columns
@@ -348,6 +348,7 @@ class _FrameLoop:
         self.rows: list[dict] = []
         self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68"))
         self.openface: list[dict] = []
+        self.actions: list[np.ndarray | None] = []  # each frame's actions as written (None: no face)
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
@@ -415,6 +416,7 @@ class _FrameLoop:
         self.rows.append(frame_row(self.model, index, t_s, face, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
         self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
+        self.actions.append(None if face is None else face.result.parameters.a if animation is None else animation)
         return face, animation
 
     def settings(self) -> dict[str, Any]:
@@ -602,7 +604,8 @@ class _TrackWriter:
                              complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
                              timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
                              model_fingerprint=self.model.fingerprint, options=loop.options,
-                             openface_table=loop.openface, settings=loop.settings())
+                             openface_table=with_video_neutral(self.model, loop.openface, loop.actions),
+                             settings=loop.settings())
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
@@ -615,16 +618,17 @@ class _TrackWriter:
                 files["video"] = str(out_dir / f"{stem}_overlay.mp4")
             target, base = fset, f"{stem}_track"
         with target:
-            self._write_files(target, base, loop, files, warned)
+            self._write_files(target, base, loop, files, warned, result.openface_table)
             files["json"] = str(out_dir / target.manifest)
             doc = versioned({"video": stored_path(self.video), **(self.track.manifest or {}), **result.summary()})
             doc["outputs"] = {**files, "files": target.listing()}
             target.commit(doc)
         return result
 
-    def _write_files(self, target: FileSet, base: str, loop: _FrameLoop, files: dict, warnings_out: list) -> None:
-        """Write ``loop``'s table files (CSV, Parquet when pyarrow imports) and the OpenFace CSV and
-        glTF asked for of ``base`` into ``target``, recording their paths in ``files``."""
+    def _write_files(self, target: FileSet, base: str, loop: _FrameLoop, files: dict, warnings_out: list,
+                     openface: list[dict]) -> None:
+        """Write ``loop``'s table files (CSV, Parquet when pyarrow imports) and the OpenFace CSV (its
+        rows ``openface``) and glTF asked for of ``base`` into ``target``, recording their paths in ``files``."""
         out_dir, model, rows = target.folder, self.model, loop.rows
         table_rows, columns = short_table(model, rows) if self.track.columns == "short" else (rows, self.columns)
         names = [f"{base}.csv"] + ([f"{base}.parquet"] if have_pyarrow() else [])
@@ -632,7 +636,7 @@ class _TrackWriter:
         write_table_files(table_rows, columns, temps[0], temps[1] if len(temps) > 1 else None, out_dir / names[0])
         files["table"] = [str(out_dir / n) for n in names]
         if self.track.openface:
-            text = openface_csv(loop.openface, loop.openface_columns)
+            text = openface_csv(openface, loop.openface_columns)
             files["openface"] = write_set_file(target, f"{base}.openface.csv", text.encode("utf-8"))
         if self.track.gltf:
             files["gltf"] = None
