@@ -620,7 +620,7 @@ def test_max_pixels_failure_names_the_flag(in_process, shared_dir, tmp_path, cap
                     "--max-pixels", "1000", "--no-progress")
     assert rc == 2 and _one_error_line(err) == (
         f"candidefit: error: {shared_dir / 'images' / 'einstein.jpg'}: --max-pixels 1000 refuses this image of "
-        "817 x 1024 = 0.8 MP (downscale it, or raise the limit; 0 = no limit)"), err
+        "817 x 1024 = 836,608 pixels (0.8 MP; downscale it, or raise the limit; 0 = no limit)"), err
 
 
 def test_a_run_refused_once_the_folder_was_made_leaves_nothing(in_process, pts, tmp_path, capsys, monkeypatch):

@@ -161,7 +161,8 @@ def test_fit_max_pixels_on_an_exif_rotated_jpeg_reports_the_size_fitted(tmp_path
     path = _rotated_photo(tmp_path / "turned.jpg", "JPEG")
     code, out, err = _run(capsys, ["fit", path, "--max-pixels", 100, "-o", tmp_path / "out"])
     assert code == 2 and out == "" and err == (f"candidefit: error: {path}: --max-pixels 100 refuses this image of "
-                                               "40 x 60 = 0.0 MP (downscale it, or raise the limit; 0 = no limit)\n")
+                                               "40 x 60 = 2,400 pixels (0.0 MP; downscale it, or raise the limit; "
+                                               "0 = no limit)\n")
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
 
 

@@ -481,12 +481,13 @@ def test_max_pixels_refuses_from_the_header(tmp_path, small_photo):
     pytest.importorskip("PIL")  # the header reader (in the image and detect extras)
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(_png_header_only(10000, 10000))  # 100 MP claimed, 200 bytes of data
-    with pytest.raises(InputError, match=r"max_pixels 40000000 refuses this image of 10000 x 10000 = 100.0 MP"):
+    with pytest.raises(InputError, match=r"max_pixels 40000000 refuses this image of 10000 x 10000 = "
+                                         r"100,000,000 pixels \(100.0 MP"):
         read_image(bomb)  # refused from the header: decoding would say "not an image"
     with pytest.raises(InputError, match="not an image file"):
         read_image(bomb, max_pixels=0)  # no limit: OpenCV tries and finds the data broken
     bomb.write_bytes(_png_header_only(60000, 60000))  # beyond Pillow's own bomb check: its count
-    with pytest.raises(InputError, match=r"refuses this image of 3600.0 MP"):
+    with pytest.raises(InputError, match=r"refuses this image of 3,600,000,000 pixels \(3600.0 MP"):
         read_image(bomb)
     h, w = read_image(small_photo).shape[:2]
     with pytest.raises(InputError, match=f"{w} x {h}"):

@@ -180,9 +180,10 @@ def _quarter_turned(im) -> bool:
 def _check_pixels(size: tuple[int, int] | int, max_pixels: int | None, path) -> None:
     pixels = size if isinstance(size, int) else size[0] * size[1]
     if max_pixels and pixels > max_pixels:
-        dims = f"{pixels / 1e6:.1f} MP" if isinstance(size, int) else f"{size[0]} x {size[1]} = {pixels / 1e6:.1f} MP"
-        raise InputError(f"max_pixels {max_pixels} refuses this image of {dims} (downscale it, or raise the "
-                         "limit; 0 = no limit)", path=path, param="max_pixels")
+        dims = "" if isinstance(size, int) else f"{size[0]} x {size[1]} = "
+        raise InputError(f"max_pixels {max_pixels} refuses this image of {dims}{pixels:,} pixels "
+                         f"({pixels / 1e6:.1f} MP; downscale it, or raise the limit; 0 = no limit)", path=path,
+                         param="max_pixels")
 
 
 def read_image(path: str | Path, max_pixels: int | None = DEFAULT_MAX_PIXELS) -> np.ndarray:
