@@ -26,7 +26,7 @@ from candidefit.batch.units import (
 from candidefit.batch.work import BatchConfig
 from candidefit.errors import InputError
 from candidefit.photo.imaging import IMAGE_SUFFIXES, VIDEO_SUFFIXES, is_image_name, is_video_name, skipped_files_line
-from candidefit.util.files import check_regular_file
+from candidefit.util.files import check_regular_file, unique_inputs
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
            "keep_whole_videos", "keep_photo_chunks"]
@@ -258,19 +258,16 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
                overlay_note: OverlayNote | None = None) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
     row records; ``overlay_note(file, line)``: with ``config.overlays``, each overlay set renamed,
-    default said by ``warn``); InputError when no input is given."""
-    sources = [os.fspath(p) for p in inputs]
+    default said by ``warn``); an input given twice is planned once (:func:`unique_inputs`; the
+    caller says it: :func:`~candidefit.util.files.repeated_inputs`); InputError when none is given."""
+    sources = unique_inputs(inputs)
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")
     note = (overlay_note or (lambda _file, line: warn(line))) if config.overlays else None
     units: list[WorkUnit] = []
     seen: set[str] = set()
-    given: set[str] = set()
     folders = [os.path.realpath(f) for f in sources if os.path.isdir(f)]
     for source in sources:
-        if os.path.realpath(source) in given:  # given twice: planned once (util.files.repeated_inputs warns)
-            continue
-        given.add(os.path.realpath(source))
         folder = _folder_holding(source, folders)
         if folder is not None:
             warn(f"{source}: also in the folder input {folder}; fitted once, as the folder's")

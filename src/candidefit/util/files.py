@@ -11,7 +11,7 @@ from pathlib import Path
 from candidefit.errors import InputError
 
 __all__ = ["DEFAULT_MAX_PIXELS", "read_regular_file", "check_regular_file", "file_kind", "LANDMARK_MAX_BYTES",
-           "MODEL_MAX_BYTES", "MiB"]
+           "MODEL_MAX_BYTES", "MiB", "repeated_inputs", "unique_inputs"]
 
 MiB = 1 << 20
 #: Largest landmark (.pts, .csv, .json) or scheme CSV file read, in bytes.
@@ -98,6 +98,17 @@ def read_regular_file(path: str | Path, max_bytes: int | None, what: str, empty:
 DEFAULT_MAX_PIXELS = 40_000_000
 
 
+def _by_file(inputs) -> dict[str, tuple[str, int]]:
+    """Each file of ``inputs`` (paths), by its real path (``a.pts``, ``./a.pts`` and a link to it are
+    one), in the order first given: the path as first given and how many times it was given."""
+    out: dict[str, tuple[str, int]] = {}
+    for p in map(os.fspath, inputs):
+        key = os.path.realpath(p)
+        first, n = out.get(key, (p, 0))
+        out[key] = (first, n + 1)
+    return out
+
+
 def repeated_inputs(inputs) -> list[str]:
     """One line for each input path given more than once (``a.pts``, ``./a.pts``: one file), as first
     given, saying how many times (``batch`` fits it once; a link to it is the same file).
@@ -105,10 +116,13 @@ def repeated_inputs(inputs) -> list[str]:
     >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
     ['a.pts: given 3 times; fitted once']
     """
-    first: dict[str, str] = {}
-    counts: dict[str, int] = {}
-    for p in map(os.fspath, inputs):
-        key = os.path.realpath(p)
-        first.setdefault(key, p)
-        counts[key] = counts.get(key, 0) + 1
-    return [f"{first[k]}: given {n} times; fitted once" for k, n in counts.items() if n > 1]
+    return [f"{first}: given {n} times; fitted once" for first, n in _by_file(inputs).values() if n > 1]
+
+
+def unique_inputs(inputs) -> list[str]:
+    """The paths of ``inputs`` without their repeats (:func:`repeated_inputs`), as first given.
+
+    >>> unique_inputs(["a.pts", "b.pts", "./a.pts"])
+    ['a.pts', 'b.pts']
+    """
+    return [first for first, _ in _by_file(inputs).values()]

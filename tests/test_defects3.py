@@ -1,0 +1,81 @@
+"""Real-use defects of the third round (task defects3): an implausible focal length warned, a photo
+given twice to ``fit --same-person`` used once, the batch summary's grammar, a resume noticing
+overlay files deleted, nested folder inputs fitted once, one repeat detection, no private name
+crossing from io.fileset."""
+
+from __future__ import annotations
+
+import ast
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EINSTEIN_SIZE = ("817", "1024")
+
+
+@pytest.fixture(scope="module")
+def dask_env():
+    """Skip without the batch extra (the core-only environment)."""
+    for module in ("distributed", "pyarrow", "pandas", "psutil"):
+        pytest.importorskip(module)
+
+
+@pytest.fixture
+def in_process(dask_env, monkeypatch):
+    """``batch`` with its units fitted in this process (only the Dask part replaced, as in
+    test_batch_fixes.py); the list of units fitted."""
+    import candidefit.batch.runner as runner
+    from candidefit.batch.work import run_unit
+    from candidefit.util.atomic import write_file
+
+    fitted: list = []
+
+    def run_units(job, todo, summary, done, total):
+        for u in todo:
+            write_file(job.out / u.key, run_unit(u, job.config, job.model))
+            fitted.append(u)
+        return done
+
+    monkeypatch.setattr(runner, "_run_units", run_units)
+    return fitted
+
+
+def _main(capsys, *args) -> tuple[int, str, str]:
+    """``candidefit ARGS`` in this process: the exit status, stdout and stderr."""
+    from candidefit.cli.app import main
+
+    rc = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err, captured.err
+    return rc, captured.out, captured.err
+
+
+def _warnings(err: str) -> list[str]:
+    return [line.removeprefix("candidefit: warning: ") for line in err.splitlines()
+            if line.startswith("candidefit: warning: ")]
+
+
+# ------------------------------------------------------------------ 6. one repeat detection
+
+
+def test_batch_plan_and_the_warning_use_one_repeat_detection(tmp_path, monkeypatch):
+    """``plan_units`` drops repeats with :func:`util.files.unique_inputs`, the function whose
+    counts :func:`repeated_inputs` says (no second set of its own): a link, ``./``, a repeat."""
+    import candidefit.batch.plan as plan
+    from candidefit.batch.work import BatchConfig
+    from candidefit.util.files import repeated_inputs, unique_inputs
+
+    monkeypatch.chdir(tmp_path)
+    Path("a.jpg").write_bytes(b"x")
+    Path("l.jpg").symlink_to("a.jpg")
+    given = ["a.jpg", "./a.jpg", "l.jpg", "b.jpg", "b.jpg"]
+    assert unique_inputs(given) == ["a.jpg", "b.jpg"]
+    assert repeated_inputs(given) == ["a.jpg: given 3 times; fitted once", "b.jpg: given 2 times; fitted once"]
+    calls: list = []
+    monkeypatch.setattr(plan, "unique_inputs", lambda inputs: calls.append(list(inputs)) or unique_inputs(inputs))
+    units = plan.plan_units(given, BatchConfig(out=str(tmp_path / "out")), warn=lambda _line: None)
+    assert calls[0] == given and [u.source for u in units] == ["a.jpg", "b.jpg"]
+    assert "given: set" not in Path(plan.__file__).read_text(encoding="utf-8")
