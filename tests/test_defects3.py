@@ -58,6 +58,40 @@ def _warnings(err: str) -> list[str]:
             if line.startswith("candidefit: warning: ")]
 
 
+# ------------------------------------------------------------------ 5. nested folder inputs
+
+
+def test_a_folder_inside_a_folder_input_is_fitted_once_with_one_warning(in_process, shared_dir, tmp_path, capsys):
+    """``batch DIR DIR/sub`` (or ``DIR/sub DIR``): each photo fitted once, as DIR's, one warning naming
+    DIR/sub (it walked DIR/sub twice: its photo fitted twice, silently); a hidden subfolder, which
+    DIR's walk skips, is fitted as its own input."""
+    folder, sub, hidden = tmp_path / "shots", tmp_path / "shots" / "sub", tmp_path / "shots" / ".h"
+    for d in (sub, hidden):
+        d.mkdir(parents=True)
+    for d in (folder, sub, hidden):
+        shutil.copy(shared_dir / "images" / "einstein.jpg", d / "e.jpg")
+    for n, args in enumerate([(folder, sub), (sub, folder)]):
+        in_process.clear()
+        rc, _, err = _main(capsys, "batch", *args, "-o", tmp_path / f"out{n}", "--no-progress")
+        assert rc == 0 and sorted(f for u in in_process for f in u.files) == [str(folder / "e.jpg"),
+                                                                               str(sub / "e.jpg")], err
+        assert _warnings(err) == [f"{sub}: a folder inside the folder input {folder.resolve()}; fitted once, "
+                                  "as the folder's"], err
+    in_process.clear()
+    rc, _, err = _main(capsys, "batch", folder, hidden, "-o", tmp_path / "out2", "--no-progress")
+    assert rc == 0 and len([f for u in in_process for f in u.files]) == 3 and _warnings(err) == [], err
+
+
+def test_a_nested_folder_input_is_not_recorded_as_an_input_of_its_own(dask_env, shared_dir, tmp_path):
+    """The manifest's ``inputs`` of ``batch DIR DIR/sub``: DIR's record only, listing sub's photo."""
+    from candidefit.batch.plan import folder_inputs
+
+    sub = tmp_path / "shots" / "sub"
+    sub.mkdir(parents=True)
+    assert folder_inputs([str(sub), str(tmp_path / "shots"), str(tmp_path / "shots") + "/"]) == [
+        str(tmp_path / "shots")]
+
+
 # ------------------------------------------------------------------ 6. one repeat detection
 
 

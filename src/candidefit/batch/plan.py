@@ -29,7 +29,7 @@ from candidefit.photo.imaging import IMAGE_SUFFIXES, VIDEO_SUFFIXES, is_image_na
 from candidefit.util.files import check_regular_file, unique_inputs
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
-           "keep_whole_videos", "keep_photo_chunks"]
+           "keep_whole_videos", "keep_photo_chunks", "folder_inputs"]
 
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
@@ -236,22 +236,33 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None],
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 
 
+def _inside(path: str, folder: str) -> bool:
+    """Whether the real path ``path`` is below the real folder ``folder`` along a path its walk
+    (:func:`_folder_files`) takes: no hidden part."""
+    rel = os.path.relpath(path, folder)
+    return rel != "." and not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts)
+
+
 def _folder_holding(source: str, folders: list[str]) -> str | None:
-    """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo or video
-    ``source`` too, or None."""
+    """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo, video or
+    folder ``source`` too, or None."""
     if not folders:
         return None
     from candidefit.photo.outputs import is_output_image  # as _folder_files: only with a folder input
 
     name = os.path.basename(source)
-    if os.path.isdir(source) or not (is_video_name(name) or is_image_name(name) and not is_output_image(name)):
+    if not (os.path.isdir(source) or is_video_name(name) or is_image_name(name) and not is_output_image(name)):
         return None
     real = os.path.realpath(source)
-    for folder in folders:
-        rel = os.path.relpath(real, folder)
-        if not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts):
-            return folder
-    return None
+    return next((folder for folder in folders if _inside(real, folder)), None)
+
+
+def folder_inputs(sources: Iterable) -> list[str]:
+    """The folder inputs among ``sources`` that no other folder input holds (``DIR DIR/sub``: ``DIR``),
+    as given, once each."""
+    folders = [os.fspath(f) for f in unique_inputs(sources) if os.path.isdir(f)]
+    real = [os.path.realpath(f) for f in folders]
+    return [f for f, r in zip(folders, real, strict=True) if not any(_inside(r, other) for other in real)]
 
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None],
@@ -266,11 +277,12 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
     note = (overlay_note or (lambda _file, line: warn(line))) if config.overlays else None
     units: list[WorkUnit] = []
     seen: set[str] = set()
-    folders = [os.path.realpath(f) for f in sources if os.path.isdir(f)]
+    folders = [os.path.realpath(f) for f in folder_inputs(sources)]
     for source in sources:
         folder = _folder_holding(source, folders)
         if folder is not None:
-            warn(f"{source}: also in the folder input {folder}; fitted once, as the folder's")
+            what = "a folder inside" if os.path.isdir(source) else "also in"  # DIR DIR/sub: its files once
+            warn(f"{source}: {what} the folder input {folder}; fitted once, as the folder's")
             continue
         try:
             planned = _one_input(source, config, warn, note)

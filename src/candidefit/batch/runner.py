@@ -16,7 +16,7 @@ from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
-from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
+from candidefit.batch.plan import folder_inputs, keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
@@ -271,7 +271,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     summary = BatchSummary(output=str(out))
     try:
         with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
-            folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
+            folders = folder_inputs(inputs)  # DIR DIR/sub: DIR's record holds sub's files
             _run_dataset(job, units, notes, folders, (resume, retry_failed), summary)
     except KeyboardInterrupt as exc:
         with suppress(OSError):  # the workers have ended: their unfinished files go
