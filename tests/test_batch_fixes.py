@@ -289,7 +289,7 @@ def test_a_resume_with_overlays_of_units_fitted_without_says_they_have_none(in_p
     assert rc == 0 and _warnings(err) == [], err
     rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--no-progress")
     (line,) = _warnings(err)
-    assert rc == 0 and line.startswith("1 input(s) already done have no overlays") and line.endswith(
+    assert rc == 0 and line.startswith("1 input already done has no overlays") and line.endswith(
         "--restart draws every one"), err
     rc, _, err = _main(capsys, str(folder), "-o", str(out), "--overlays", "--restart", "--no-progress")
     assert rc == 0 and _warnings(err) == [] and list(out.glob("_overlays/*/e_overlay.png")), err

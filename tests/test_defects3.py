@@ -58,6 +58,34 @@ def _warnings(err: str) -> list[str]:
             if line.startswith("candidefit: warning: ")]
 
 
+# ------------------------------------------------------------------ 3. the batch summary's grammar
+
+
+def test_the_batch_summary_says_1_face_1_unit_1_failure(in_process, shared_dir, tmp_path, capsys, monkeypatch):
+    """One landmark file: ``1 face ... (1 unit); this run: 1 unit, 1 face``, then ``nothing to do: 1
+    unit already done`` (it said "1 faces", "1 units"); with 21 missing files beside it, ``21
+    failures`` and ``... and 1 more failure``."""
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(shared_dir / "images" / "einstein.pts", "a.pts")
+    args = ("--image-size", *EINSTEIN_SIZE, "--no-progress")
+    rc, out, _ = _main(capsys, "batch", "a.pts", "-o", "out", *args)
+    assert rc == 0 and re.fullmatch(r"batch: 1 face, 0 failures in out \(1 unit\); this run: 1 unit, 1 face in "
+                                    r"[0-9.]+ s = [0-9.]+ (faces/s|s/face) on 0 workers\n", out), out
+    rc, out, _ = _main(capsys, "batch", "a.pts", "-o", "out", *args)
+    assert rc == 0 and out == ("batch: 1 face, 0 failures in out (1 unit); this run: nothing to do: 1 unit already "
+                               "done\n")
+    gone = [f"gone{k:02d}.pts" for k in range(21)]
+    rc, out, err = _main(capsys, "batch", "a.pts", *gone, "-o", "out2", *args)
+    assert rc == 1 and out.startswith("batch: 1 face, 21 failures in out2 (22 units); this run: 22 units, 1 face in ")
+    assert err.splitlines()[-1] == "candidefit: error: ... and 1 more failure (the rows with 'error')", err
+
+
+def test_counts_in_words():
+    from candidefit.util.words import counted
+
+    assert [counted(n, "worker") for n in (0, 1, 2)] == ["0 workers", "1 worker", "2 workers"]
+
+
 # ------------------------------------------------------------------ 5. nested folder inputs
 
 

@@ -197,7 +197,7 @@ def test_jobs_above_the_usable_cpus_are_capped_with_one_warning(model, faces, mo
     monkeypatch.setattr(workers, "WorkerPool", None)  # one CPU: no worker is started
     with pytest.warns(UserWarning) as record:
         got = fitter.fit_many(lms[:3], jobs=24)
-    assert [str(w.message) for w in record] == ["jobs 24 is more than the 1 usable CPUs; using 1"]
+    assert [str(w.message) for w in record] == ["jobs 24 is more than the 1 usable CPU; using 1"]
     assert record[0].filename == __file__  # the caller's line
     assert [_json(r) for r in got] == [_json(fitter.fit(f)) for f in lms[:3]] and _children() == set()
     with warnings.catch_warnings():

@@ -27,6 +27,7 @@ from candidefit.util.files import repeated_inputs
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
 from candidefit.util.workers import usable_cpus
+from candidefit.util.words import counted
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
 
@@ -376,7 +377,8 @@ def _say_done_without_overlays(job: _Job, done: list) -> None:
     without ``--overlays``: a resume draws none for them)."""
     without = {u.input for u in done if u.draws_overlays and not (job.out / "_overlays" / u.input).is_dir()}
     if job.config.overlays and without:
-        job.warn(f"{len(without)} input(s) already done have no overlays (fitted without overlays; "
+        have = "input already done has" if len(without) == 1 else "inputs already done have"
+        job.warn(f"{len(without)} {have} no overlays (fitted without overlays; "
                  f"e.g. {sorted(without)[0]}): only the units fitted now get them; resume=False draws every one")
 
 
@@ -442,7 +444,7 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
         summary.workers = len(info.get("workers", {}))
         summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
-        job.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
+        job.report(f"cluster: {summary.scheduler}, {counted(summary.workers, 'worker')}")
         job.report(f"dashboard: {summary.dashboard or 'not available (pip install bokeh)'}")
         client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
         job.progress(done, total)

@@ -36,6 +36,7 @@ from candidefit.cli.options import (
     shared_options,
 )
 from candidefit.errors import CandidefitError, InputError
+from candidefit.util.words import counted
 
 __all__ = ["batch"]
 
@@ -118,13 +119,14 @@ def _report(s, json_out: bool) -> None:
     for line in summary["failed"]:
         error_line(line)
     if s.failures > len(s.failed):
-        error_line(f"... and {s.failures - len(s.failed)} more failures (the rows with 'error')")
+        error_line(f"... and {counted(s.failures - len(s.failed), 'more failure')} (the rows with 'error')")
     if json_out:
         _print_json(summary)
     else:
-        done = (f"nothing to do: {s.units} units already done" if s.units_run == 0 and s.complete else
-                f"{s.units_run} units, {s.faces_run} faces in {s.seconds:.1f} s = {_rate(s.faces_per_s)} on "
-                f"{s.workers} worker(s)")
-        stdout_line(f"batch: {s.faces} faces, {s.failures} failures in {s.output} ({s.units} units); this run: {done}")
+        done = (f"nothing to do: {counted(s.units, 'unit')} already done" if s.units_run == 0 and s.complete else
+                f"{counted(s.units_run, 'unit')}, {counted(s.faces_run, 'face')} in {s.seconds:.1f} s = "
+                f"{_rate(s.faces_per_s)} on {counted(s.workers, 'worker')}")
+        stdout_line(f"batch: {counted(s.faces, 'face')}, {counted(s.failures, 'failure')} in {s.output} "
+                    f"({counted(s.units, 'unit')}); this run: {done}")
     if s.failures:
         raise typer.Exit(1 if s.faces else 2)

@@ -15,6 +15,7 @@ from typing import Any
 
 from candidefit.errors import CandidefitError, whole_number
 from candidefit.util.signals import quiet_forks
+from candidefit.util.words import counted
 
 __all__ = ["WorkerPool", "check_jobs", "capped_jobs", "map_in_workers", "usable_cpus",
            "chunk_size_for"]
@@ -93,7 +94,7 @@ def capped_jobs(jobs: Any, name: str = "jobs", warn: Callable[[str], None] | Non
     if jobs > n:
         import warnings
 
-        message = f"{name} {jobs} is more than the {n} usable CPUs; using {n}"
+        message = f"{name} {jobs} is more than the {counted(n, 'usable CPU')}; using {n}"
         if warn is None:
             warnings.warn(message, UserWarning, stacklevel=3)
         else:
