@@ -183,7 +183,7 @@ def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in
 
     import candidefit.batch
     from candidefit.errors import InputError
-    from candidefit.io.fileset import _own_digest
+    from candidefit.io.fileset import manifest_digest
 
     pts = tmp_path / "in" / "face.pts"
     pts.parent.mkdir()
@@ -193,7 +193,7 @@ def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in
     assert _main(capsys, *args)[0] == 0
     path = out / "_manifest.json"
     written = json.loads(path.read_text())
-    assert written["outputs"] == {"manifest_sha256": _own_digest(written)}
+    assert written["outputs"] == {"manifest_sha256": manifest_digest(written)}
     edited = dict(written, fingerprint=BatchConfig(every=2).fingerprint(),
                   settings=BatchConfig(every=2, image_size=(817, 1024)).fingerprint_fields())
     path.write_text(json.dumps(edited, indent=1))
@@ -214,7 +214,7 @@ def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in
     path.write_text(json.dumps(old))
     rc, _, err = _main(capsys, *args)
     assert rc == 0 and len(in_process) == 1, err
-    assert json.loads(path.read_text())["outputs"] == {"manifest_sha256": _own_digest(written)}
+    assert json.loads(path.read_text())["outputs"] == {"manifest_sha256": manifest_digest(written)}
     assert len(candidefit.batch.read(out)) == 1
 
 

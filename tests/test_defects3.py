@@ -141,3 +141,21 @@ def test_batch_plan_and_the_warning_use_one_repeat_detection(tmp_path, monkeypat
     units = plan.plan_units(given, BatchConfig(out=str(tmp_path / "out")), warn=lambda _line: None)
     assert calls[0] == given and [u.source for u in units] == ["a.jpg", "b.jpg"]
     assert "given: set" not in Path(plan.__file__).read_text(encoding="utf-8")
+
+
+# ------------------------------------------------------------------ 7. no private name crosses from io.fileset
+
+
+def test_batch_dataset_imports_no_private_name_of_another_module():
+    """batch/dataset.py uses io.fileset's manifest digest by its public names (in ``__all__``)."""
+    import candidefit.batch.dataset as dataset
+    import candidefit.io.fileset as fileset
+
+    tree = ast.parse(Path(dataset.__file__).read_text(encoding="utf-8"))
+    private = [a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module != "__future__"
+               for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+    assert private == []
+    assert {"manifest_digest", "manifest_edited", "listed_files"} <= set(fileset.__all__)
+    doc = {"a": 1, "outputs": {"files": []}}
+    doc["outputs"]["manifest_sha256"] = fileset.manifest_digest(doc)
+    assert not fileset.manifest_edited(doc) and fileset.manifest_edited({**doc, "a": 2})

@@ -151,10 +151,10 @@ def load_manifest(out: Path) -> dict | None:
 def _edited_manifest(data: dict) -> bool:
     """Whether a manifest was changed since :func:`write_manifest` wrote it (the output sets' digest,
     :mod:`candidefit.io.fileset`); False for one without ``outputs`` (an earlier release's)."""
-    from candidefit.io.fileset import _edited
+    from candidefit.io.fileset import manifest_edited
 
     outputs = data.get("outputs")
-    return outputs is not None and (not isinstance(outputs, dict) or _edited(data))
+    return outputs is not None and (not isinstance(outputs, dict) or manifest_edited(data))
 
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
@@ -162,7 +162,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
     """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks,
     with its own digest ``outputs.manifest_sha256`` (as an output set's: :mod:`candidefit.io.fileset`)."""
     from candidefit._version import __version__
-    from candidefit.io.fileset import _own_digest
+    from candidefit.io.fileset import manifest_digest
 
     entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
     keys = {e["key"] for e in entries}
@@ -173,7 +173,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
         records = {**(old if isinstance(old, dict) else {}), **records}
     m: dict[str, Any] = {"format": _FORMAT, "fingerprint": fingerprint, "settings": settings, "units": entries,
                          "inputs": records, "version": __version__, "outputs": {}}
-    m["outputs"]["manifest_sha256"] = _own_digest(m)
+    m["outputs"]["manifest_sha256"] = manifest_digest(m)
     write_file(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
     return m
 

@@ -16,7 +16,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import _publishable, _unlink, cannot_write, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["FileSet", "check_not_input"]
+__all__ = ["FileSet", "check_not_input", "listed_files", "manifest_digest", "manifest_edited"]
 
 # --------------------------------------------------------------------------- sets of files
 
@@ -72,7 +72,7 @@ def _missing_marks(doc: dict, marks: Iterable[str]) -> list[str]:
     return [k for k in marks if not isinstance(doc.get(k), str)]
 
 
-def _own_digest(doc: dict) -> str:
+def manifest_digest(doc: dict) -> str:
     """The sha256 of a manifest's content without ``outputs.manifest_sha256``: its keys sorted, every
     number a float (``0`` and ``0.0`` alike, as ``jq`` rewrites them); ValueError for NaN or inf."""
     outputs = {k: v for k, v in doc["outputs"].items() if k != "manifest_sha256"}
@@ -81,12 +81,12 @@ def _own_digest(doc: dict) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def _edited(doc: dict) -> bool:
+def manifest_edited(doc: dict) -> bool:
     """Whether a manifest was changed since :meth:`FileSet.commit` wrote it (False: no digest recorded;
     True: a NaN or inf, which no commit writes)."""
     recorded = doc["outputs"].get("manifest_sha256")
     try:
-        return isinstance(recorded, str) and recorded != _own_digest(doc)
+        return isinstance(recorded, str) and recorded != manifest_digest(doc)
     except ValueError:
         return True
 
@@ -151,7 +151,7 @@ class FileSet:
                 raise InputError(f"a manifest without {' and '.join(missing)} (an earlier release's, or made by "
                                  f"hand), and the output would replace it: remove it{self._its_files(doc)} or "
                                  "write the output elsewhere", path)
-            if doc is not None and _edited(doc):
+            if doc is not None and manifest_edited(doc):
                 raise InputError(f"changed since candidefit wrote it, and the output would replace it: remove "
                                  f"it{self._its_files(doc)} or write the output elsewhere", path)
             ours = doc is not None
@@ -224,7 +224,7 @@ class FileSet:
         file cannot be written (the previous set stays)."""
         target = self.folder / self.manifest
         try:
-            document["outputs"]["manifest_sha256"] = _own_digest(document)
+            document["outputs"]["manifest_sha256"] = manifest_digest(document)
             text = json.dumps(document, indent=2, allow_nan=False) + "\n"
             with signals_deferred():
                 tmp_manifest = self._temps[self.manifest] = temp_path(self.folder, ".json")
