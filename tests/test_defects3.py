@@ -86,6 +86,45 @@ def test_counts_in_words():
     assert [counted(n, "worker") for n in (0, 1, 2)] == ["0 workers", "1 worker", "2 workers"]
 
 
+# ------------------------------------------------------------------ 4. a resume whose overlay files were deleted
+
+
+def test_a_resume_refits_the_units_whose_overlay_files_were_deleted(in_process, shared_dir, tmp_path, capsys):
+    """``batch DIR --overlays``, then a photo's ``NAME_overlay.png`` (or mesh) deleted: the resume
+    says which file is missing, refits that photo's unit only and draws it again (it said "nothing to
+    do"); a deleted partition is refitted as before; without --overlays nothing is redrawn."""
+    pytest.importorskip("cv2", reason="drawing the overlay needs OpenCV (the image extra)")
+    from candidefit.batch.plan import input_slug
+
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    for name in ("a", "b"):
+        shutil.copy(shared_dir / "images" / "einstein.jpg", folder / f"{name}.jpg")
+    out = tmp_path / "out"
+    sets = out / "_overlays" / input_slug(str(folder))
+    rc, _, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")
+    assert rc == 0 and len(in_process) == 2 and (sets / "b_overlay.png").is_file(), err
+    for gone in ("b_overlay.png", "b_face0.obj"):
+        in_process.clear()
+        (sets / gone).unlink()
+        rc, out_text, err = _main(capsys, "batch", folder, "-o", out, "--no-progress")  # no overlays asked
+        assert rc == 0 and in_process == [] and "nothing to do: 2 units already done" in out_text, err
+        rc, out_text, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")
+        assert rc == 0 and [u.files for u in in_process] == [(str(folder / "b.jpg"),)], err
+        assert _warnings(err) == [f"{sets / gone}: written by an earlier run, missing now; its unit is fitted again"]
+        assert (sets / gone).is_file() and "this run: 1 unit, 1 face in" in out_text
+    in_process.clear()
+    (out / in_process_key(folder, 0)).unlink()
+    rc, _, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")
+    assert rc == 0 and [u.files for u in in_process] == [(str(folder / "a.jpg"),)] and _warnings(err) == [], err
+
+
+def in_process_key(folder: Path, chunk: int) -> str:
+    from candidefit.batch.plan import input_slug
+
+    return f"input={input_slug(str(folder))}/part-{chunk:05d}.parquet"
+
+
 # ------------------------------------------------------------------ 5. nested folder inputs
 
 

@@ -15,10 +15,11 @@ from typing import Any
 
 from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
+from candidefit.io.fileset import listed_files
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
 __all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "remove_dataset", "read",
-           "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
+           "remove_stale", "check_folder", "check_owned", "locked", "LOCK", "missing_overlays"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.
@@ -232,7 +233,7 @@ def remove_dataset(out: Path, manifest: dict | None) -> None:
 
 def _overlay_sets(folder: Path) -> list[Path]:
     """The files of the output sets in an overlay ``folder``; InputError for one edited since it was written."""
-    from candidefit.io.fileset import FileSet, listed_files
+    from candidefit.io.fileset import FileSet
 
     files = []
     for m in sorted(folder.glob("*.json")) if folder.is_dir() else []:
@@ -243,6 +244,24 @@ def _overlay_sets(folder: Path) -> list[Path]:
             files.append(folder / name)
         files.append(m)
     return files
+
+
+def missing_overlays(out: Path, unit: WorkUnit) -> list[str]:
+    """The files of the overlay sets the rows of ``unit``'s partition name (``NAME_overlay.png``, its
+    ``NAME.json`` and the files that lists) that are gone from ``out`` (paths relative to it)."""
+    import pyarrow.parquet as pq
+
+    path, folder = Path(out) / unit.key, f"{OVERLAYS}/{unit.input}"
+    if "overlay" not in pq.read_schema(path).names:  # a partition of an earlier release
+        return []
+    drawn = [p for p in pq.read_table(path, columns=["overlay"]).column("overlay").to_pylist() if p]
+    missing: list[str] = []
+    for png in dict.fromkeys(p for p in drawn if Path(p).parent.as_posix() == folder):  # only its own folder
+        name = f"{Path(png).name.removesuffix('_overlay.png')}.json"
+        listed = listed_files(Path(out) / folder / name) or {}
+        missing += [f"{folder}/{n}" for n in dict.fromkeys([name, Path(png).name, *listed])
+                    if os.sep not in n and not os.path.lexists(Path(out) / folder / n)]
+    return missing
 
 
 def read(out) -> Any:

@@ -26,8 +26,8 @@ from candidefit.util.atomic import write_file
 from candidefit.util.files import repeated_inputs
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
-from candidefit.util.workers import usable_cpus
 from candidefit.util.words import counted
+from candidefit.util.workers import usable_cpus
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
 
@@ -355,10 +355,10 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
         check_unchanged(previous.get("inputs"), records, retried, retry_failed)  # no stale rows beside new ones
     dataset.remove_stale(out)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
-    on_disk = dataset.done_keys(out)
-    # retry_failed: also those on disk with an error row
-    todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
+    todo, lost = _todo(job, units, retry_failed)
     notes.say(job.warn, todo)
+    for line in lost:
+        job.warn(line)
     _say_done_without_overlays(job, [u for u in units if u not in todo])
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
@@ -370,6 +370,24 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
     keys = [e["key"] for e in manifest["units"]]
     summary.faces, summary.failures, summary.failed = _count(out, [k for k in keys if (out / k).is_file()])
     summary.faces_run = _count(out, [u.key for u in todo])[0]
+
+
+def _todo(job: _Job, units, retry_failed: bool) -> tuple[list, list[str]]:
+    """The units to fit: those not on disk, with ``retry_failed`` those holding an error row, with
+    ``overlays`` those whose overlay files are gone (:func:`~candidefit.batch.dataset.missing_overlays`;
+    one line each, naming the first)."""
+    on_disk = dataset.done_keys(job.out)
+    todo, lost = [], []
+    for u in units:
+        gone = (dataset.missing_overlays(job.out, u) if u.key in on_disk and job.config.overlays and u.draws_overlays
+                else [])
+        if gone:
+            more = f" (and {counted(len(gone) - 1, 'more file')})" if len(gone) > 1 else ""
+            lost.append(f"{job.out / gone[0]}: written by an earlier run, missing now{more}; its unit is fitted "
+                        "again")
+        if u.key not in on_disk or gone or (retry_failed and _count(job.out, [u.key])[1]):
+            todo.append(u)
+    return todo, lost
 
 
 def _say_done_without_overlays(job: _Job, done: list) -> None:
