@@ -58,6 +58,30 @@ def _warnings(err: str) -> list[str]:
             if line.startswith("candidefit: warning: ")]
 
 
+# ------------------------------------------------------------------ 2. fit --same-person of one photo twice
+
+
+def test_same_person_uses_a_photo_given_twice_once(shared_dir, tmp_path, capsys):
+    """``fit a.jpg LINK-TO-a.jpg b.jpg --same-person``: one warning ``a.jpg: given 2 times; used
+    once``, the shared shape from 2 photos (it took 3 views: one photo counted twice), one output set
+    per photo; without --same-person both are fitted (a, a-2: unchanged)."""
+    pytest.importorskip("dlib")
+    pytest.importorskip("cv2")
+    import json
+
+    photo, other = shared_dir / "images" / "obama.jpg", shared_dir / "images" / "biden.jpg"
+    (tmp_path / "link.jpg").symlink_to(photo)
+    rc, out, err = _main(capsys, "fit", photo, tmp_path / "link.jpg", other, "--same-person", "-o", tmp_path / "o",
+                         "--json")
+    assert rc == 0 and _warnings(err)[:1] == [f"{photo}: given 2 times; used once"], err
+    doc = json.loads(out)
+    assert doc["same_person"]["photos"] == 2 and len(doc["same_person"]["used"]) == 2, doc["same_person"]
+    assert sorted(p.name for p in (tmp_path / "o").glob("*.json")) == ["biden.json", "obama.json"]
+    rc, out, err = _main(capsys, "fit", photo, photo, "-o", tmp_path / "p", "--json")
+    assert rc == 0 and not any("given 2 times" in w for w in _warnings(err)), err
+    assert sorted(p.name for p in (tmp_path / "p").glob("*.json")) == ["obama-2.json", "obama.json"]
+
+
 # ------------------------------------------------------------------ 3. the batch summary's grammar
 
 
@@ -175,6 +199,7 @@ def test_batch_plan_and_the_warning_use_one_repeat_detection(tmp_path, monkeypat
     given = ["a.jpg", "./a.jpg", "l.jpg", "b.jpg", "b.jpg"]
     assert unique_inputs(given) == ["a.jpg", "b.jpg"]
     assert repeated_inputs(given) == ["a.jpg: given 3 times; fitted once", "b.jpg: given 2 times; fitted once"]
+    assert repeated_inputs(given, used="used once")[1] == "b.jpg: given 2 times; used once"
     calls: list = []
     monkeypatch.setattr(plan, "unique_inputs", lambda inputs: calls.append(list(inputs)) or unique_inputs(inputs))
     units = plan.plan_units(given, BatchConfig(out=str(tmp_path / "out")), warn=lambda _line: None)

@@ -52,6 +52,7 @@ from candidefit.cli.options import (
 )
 from candidefit.cli.person import check_same_person, hold_shared_shape, parse_identity
 from candidefit.errors import CandidefitError, FitError, InputError
+from candidefit.util.files import repeated_inputs, unique_inputs
 from candidefit.util.paths import stored_path
 from candidefit.util.signals import signal_of
 
@@ -173,8 +174,11 @@ def fit(
         raise InputError(f"--mesh-frame must be one of {', '.join(MESH_FRAMES)}, got {mesh_frame!r}")
     check_gltf(gltf)
     images = _fit_photos(images, image, image_size, landmarks)
-    if same_person:
+    if same_person:  # one photo given twice is one view of the person, not two (a plain fit keeps both)
         check_same_person(all_faces, landmarks)
+        for line in repeated_inputs(images, used="used once"):
+            warning_line(line)
+        images = [Path(p) for p in unique_inputs(images)]
     detection.check()  # the same check, whatever the input
     m = load_model(model)
     chosen = check_scheme(scheme, m)

@@ -109,14 +109,14 @@ def _by_file(inputs) -> dict[str, tuple[str, int]]:
     return out
 
 
-def repeated_inputs(inputs) -> list[str]:
+def repeated_inputs(inputs, used: str = "fitted once") -> list[str]:
     """One line for each input path given more than once (``a.pts``, ``./a.pts``: one file), as first
-    given, saying how many times (``batch`` fits it once; a link to it is the same file).
+    given, saying how many times and what was done (``used``; a link to it is the same file).
 
     >>> repeated_inputs(["a.pts", "b.pts", "./a.pts", "a.pts"])
     ['a.pts: given 3 times; fitted once']
     """
-    return [f"{first}: given {n} times; fitted once" for first, n in _by_file(inputs).values() if n > 1]
+    return [f"{first}: given {n} times; {used}" for first, n in _by_file(inputs).values() if n > 1]
 
 
 def unique_inputs(inputs) -> list[str]:
