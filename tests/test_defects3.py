@@ -58,6 +58,61 @@ def _warnings(err: str) -> list[str]:
             if line.startswith("candidefit: warning: ")]
 
 
+# ------------------------------------------------------------------ 1. an implausible focal length
+
+
+@pytest.fixture(scope="module")
+def einstein(shared_dir):
+    from candidefit.io.landmarks import read_landmarks
+
+    return read_landmarks(shared_dir / "images" / "einstein.pts")
+
+
+def _focal_warnings(model, points, focal, camera="pinhole") -> list[str]:
+    from candidefit.fit.fitting import fit_landmarks
+
+    res = fit_landmarks(points, model=model, image_size=(817, 1024), camera=camera, focal_length=focal)
+    return [w.message for w in res.warnings if w.code == "implausible_focal_length"]
+
+
+def test_a_focal_length_outside_1_to_170_degrees_of_view_is_warned(model, einstein):
+    """``focal_length`` 1e12, 1 or 0.01 px for the 817 px wide image (fields of view of ~0° and ~180°)
+    carry one ``implausible_focal_length`` warning naming the value and the range in pixels (they
+    were silent); 1,000 px (44°) and the bounds' inside none."""
+    from candidefit.fit.checks import FOV_RANGE_DEG
+
+    lo, hi = (817 / (2 * np.tan(np.radians(d) / 2)) for d in FOV_RANGE_DEG[::-1])
+    assert (round(lo, 1), round(hi)) == (35.7, 46809)
+    for focal, fov in ((1e12, "4.681e-08°"), (1.0, "179.7°"), (0.01, "180°")):
+        (message,) = _focal_warnings(model, einstein, focal)
+        assert message.startswith(f"the focal length {focal:.4g} px is a horizontal field of view of {fov} for the "
+                                  "817 px wide image (plausible: 1° to 170°, 35.7 to 4.68e+04 px)"), message
+        assert message.endswith("give focal_length in pixels, or none to estimate it"), message
+    for focal in (1000.0, lo * 1.001, hi * 0.999):
+        assert _focal_warnings(model, einstein, focal) == []
+    (message,) = _focal_warnings(model, einstein, 1e12, camera=None)  # the default camera ignores it: said
+    assert message.endswith("; the projective camera does not use it (camera='pinhole' does)"), message
+
+
+def test_the_fit_command_warns_of_an_implausible_focal_length_in_flag_words(shared_dir, capsys):
+    """``candidefit fit --landmarks ... --focal-length 1e12``: one warning line in flag words (the
+    library's names mapped by ``flagged``), exit 0 (a warning, not a refusal); every warning code is
+    in docs/formats.md's table."""
+    from candidefit.fit.checks import WARNING_CODES
+
+    pts = shared_dir / "images" / "einstein.pts"
+    for extra, tail in (("pinhole", "give --focal-length in pixels, or none to estimate it"),
+                        (None, "; the projective camera does not use it (--camera pinhole does)")):
+        camera = ["--camera", extra] if extra else []
+        rc, _, err = _main(capsys, "fit", "--landmarks", pts, "--image-size", *EINSTEIN_SIZE, "--focal-length", "1e12",
+                           *camera)
+        lines = [w for w in _warnings(err) if "implausible_focal_length" in w]
+        assert rc == 0 and len(lines) == 1 and lines[0].endswith(tail), err
+        assert "focal_length in" not in lines[0] and "camera='" not in lines[0]
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
+    assert [c for c in WARNING_CODES if f"| `{c}` |" not in doc] == []
+
+
 # ------------------------------------------------------------------ 2. fit --same-person of one photo twice
 
 

@@ -102,7 +102,8 @@ def cli_message(exc) -> str:
 #: Library words a message names an argument with, and the flag that sets it (:func:`flagged`).
 FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
               ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
-              "a lower min_score)": "a lower --min-score)", "give focal_length": "give --focal-length"}
+              "a lower min_score)": "a lower --min-score)", "give focal_length": "give --focal-length",
+              "(camera='pinhole' does)": "(--camera pinhole does)"}
 
 
 def flagged(message: str) -> str:

@@ -23,7 +23,8 @@ __all__ = ["WARNING_CODES", "FitWarning", "OUTSIDE_MARGIN", "MAX_RMSE_RATIO", "M
            "MAX_YAW_DEG", "SHAPE_UNIT_MAX", "ACTION_UNIT_MAX", "OUTLIER_Z", "OUTLIER_RADIUS_RATIO",
            "MAX_POSE_ANISOTROPY", "EDGE_MARGIN_PX", "rms_radius", "centred_points", "numeric_warnings", "fit_checks",
            "image_checks", "pose_checks",
-           "plausibility_checks", "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values"]
+           "plausibility_checks", "fold_checks", "unit_checks", "outlier_checks", "focal_bounds", "finite_values",
+           "FOV_RANGE_DEG", "focal_checks"]
 
 #: Every warning code, with what it means. A result's ``warnings`` hold only these codes.
 WARNING_CODES: dict[str, str] = {
@@ -53,6 +54,9 @@ WARNING_CODES: dict[str, str] = {
                         "others (robust z-score; the landmark is named): a misplaced point?",
     "small_face": "the feature points' RMS radius is below 7 px (an iBUG inter-ocular distance of "
                   "about 10 px): a pixel of landmark error turns the pose and units far",
+    "implausible_focal_length": "the given focal length is a horizontal field of view outside [1°, 170°] "
+                                "for the image (FOV_RANGE_DEG): not in pixels? (a camera other than pinhole "
+                                "does not use it)",
     "pose_unreliable": "no rigid turn of the fitted face explains the feature points: they need a 2D "
                        "stretch of more than 20% in one direction (the pose's anisotropy > 1.2); the head "
                        "pose may be off by more than 10°",
@@ -72,6 +76,10 @@ MIN_FACE_RADIUS_PX = 7.0
 #: Plausible pinhole focal lengths, in units of the image's larger side (fields of view of
 #: about 2° to 160°); the pinhole fit keeps the estimated focal length inside.
 FOCAL_RANGE = (0.1, 30.0)
+#: Plausible horizontal fields of view of a given focal length, degrees: 1° is a 2,000 mm lens on a
+#: 35 mm camera, 170° a fisheye lens, which no pinhole describes; ``f = (W/2)/tan(FOV/2)`` gives
+#: 0.044 to 57 image widths W (:func:`focal_checks`).
+FOV_RANGE_DEG = (1.0, 170.0)
 #: Largest plausible |yaw| of the head pose, degrees.
 MAX_YAW_DEG = 90.0
 #: Plausible ranges of the units, ``|s_j| <= SHAPE_UNIT_MAX`` and ``|a_j| <= ACTION_UNIT_MAX``.
@@ -161,6 +169,34 @@ def focal_bounds(image_size, landmarks: np.ndarray) -> tuple[float, float]:
     return FOCAL_RANGE[0] * ref, FOCAL_RANGE[1] * ref
 
 
+def focal_checks(focal_length: float | None, camera, image_size, landmarks: np.ndarray) -> list[FitWarning]:
+    """``implausible_focal_length`` for a given ``focal_length`` (pixels; None: estimated) whose horizontal
+    field of view ``2·atan(W / 2f)`` is outside :data:`FOV_RANGE_DEG`, ``W`` the width of ``image_size``
+    (without one: four times the landmarks' width, as :func:`focal_bounds`); ``camera``: the fitted one
+    (one that is not a pinhole does not use it).
+
+    >>> [w.code for w in focal_checks(1e12, None, (640, 480), np.zeros((2, 2)))]
+    ['implausible_focal_length']
+    >>> focal_checks(800.0, None, (640, 480), np.zeros((2, 2)))
+    []
+    """
+    if focal_length is None:
+        return []
+    from candidefit.geometry.cameras import PinholeCamera
+
+    width = float(image_size[0]) if image_size is not None else 4.0 * float(np.ptp(landmarks[:, 0]))
+    lo, hi = (width / (2.0 * math.tan(math.radians(d) / 2.0)) for d in FOV_RANGE_DEG[::-1])
+    if not width > 0 or lo <= focal_length <= hi:
+        return []
+    fov = math.degrees(2.0 * math.atan(width / (2.0 * focal_length)))
+    unused = "" if isinstance(camera, PinholeCamera) else (
+        f"; the {getattr(camera, 'kind', 'fitted')} camera does not use it (camera='pinhole' does)")
+    return [FitWarning("implausible_focal_length", f"the focal length {focal_length:.4g} px is a horizontal field of "
+                       f"view of {fov:.4g}° for the {width:.0f} px wide image (plausible: {FOV_RANGE_DEG[0]:g}° to "
+                       f"{FOV_RANGE_DEG[1]:g}°, {lo:.3g} to {hi:.3g} px): not in pixels? give focal_length in "
+                       f"pixels, or none to estimate it{unused}")]
+
+
 def finite_values(camera, *arrays) -> bool:
     """Whether ``camera``'s matrix and every array are finite (a camera that cannot form its matrix is not)."""
     try:
@@ -195,13 +231,15 @@ def image_checks(f: np.ndarray, image_size: tuple[int, int], contour: np.ndarray
 
 
 def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, image_size, numeric: list,
-               rho: float | None = None, contour: np.ndarray | None = None) -> tuple[list[FitWarning], bool]:
+               rho: float | None = None, contour: np.ndarray | None = None,
+               focal_length: float | None = None) -> tuple[list[FitWarning], bool]:
     """The checks made when a fit ends: ``state`` (its camera, model points X (M, 3), parameters,
     convergence) fitted to the feature points ``f`` (M, 2) with projections ``proj`` and mean
     squared error ``mse`` (pixels²); ``numeric`` the RuntimeWarnings caught during the fit
     (:func:`numeric_warnings`); ``rho`` ``rms_radius(f)`` when the caller has it; ``contour``: which
-    points are on the face outline (:func:`image_checks`). Returns the warnings and whether the fit
-    converged (False when a value is not finite).
+    points are on the face outline (:func:`image_checks`); ``focal_length``: the one given
+    (:func:`focal_checks`). Returns the warnings and whether the fit converged (False when a value
+    is not finite).
     """
     from candidefit.fit.camera_step import degeneracy
 
@@ -209,6 +247,7 @@ def fit_checks(state: FitState, f: np.ndarray, proj: np.ndarray, mse: float, ima
     out: list[FitWarning] = list(state.warnings)
     if numeric:
         out.append(FitWarning("numerical_warning", "; ".join(numeric)))
+    out += focal_checks(focal_length, camera, image_size, f)  # also why a fit may not be finite
     if not (math.isfinite(mse) and finite_values(camera, X, proj, state.p)):
         out.append(FitWarning("non_finite", "the fitted camera, parameters or projected points contain "
                               "NaN or infinite values; the result is not usable"))

@@ -481,7 +481,8 @@ class Fitter:
                 matrices = normal_matrices(with_shape, state)
                 se = standard_errors(with_shape, matrices, self.model.shape_unit_ids + self.model.animation_unit_ids)
         warns, converged = checks.fit_checks(state, problem.f, state.projected, state.mse, problem.image_size,
-                                             numeric, rho=problem.rho, contour=problem.setup.contour)
+                                             numeric, rho=problem.rho, contour=problem.setup.contour,
+                                             focal_length=self.options.focal_length)
         if checked and not any(w.code == "non_finite" for w in warns):
             warns += checks.plausibility_checks(problem.setup, state.p, state.e_flip, problem.f, problem.rho)
         return replace(state, converged=converged, warnings=tuple(warns), image_size=problem.image_size,
