@@ -228,14 +228,21 @@ def test_a_folder_inside_a_folder_input_is_fitted_once_with_one_warning(in_proce
     assert rc == 0 and len([f for u in in_process for f in u.files]) == 3 and _warnings(err) == [], err
 
 
-def test_a_nested_folder_input_is_not_recorded_as_an_input_of_its_own(dask_env, shared_dir, tmp_path):
-    """The manifest's ``inputs`` of ``batch DIR DIR/sub``: DIR's record only, listing sub's photo."""
-    from candidefit.batch.plan import folder_inputs
+def test_a_nested_folder_input_is_not_recorded_as_an_input_of_its_own(in_process, shared_dir, tmp_path, capsys):
+    """The manifest's ``inputs`` of ``batch DIR DIR/sub``: DIR's record only, listing sub's photo
+    (:func:`~candidefit.batch.plan.folder_inputs`: the outermost folders, once each)."""
+    import json
 
-    sub = tmp_path / "shots" / "sub"
-    sub.mkdir(parents=True)
-    assert folder_inputs([str(sub), str(tmp_path / "shots"), str(tmp_path / "shots") + "/"]) == [
-        str(tmp_path / "shots")]
+    from candidefit.batch.plan import folder_inputs, input_slug
+
+    folder = tmp_path / "shots"
+    (folder / "sub").mkdir(parents=True)
+    shutil.copy(shared_dir / "images" / "einstein.jpg", folder / "sub" / "e.jpg")
+    rc, _, err = _main(capsys, "batch", folder, folder / "sub", "-o", tmp_path / "out", "--no-progress")
+    inputs = json.loads((tmp_path / "out" / "_manifest.json").read_text())["inputs"]
+    assert rc == 0 and {k: sorted(v["files"]) for k, v in inputs.items()} == {
+        input_slug(str(folder)): [str(folder / "sub" / "e.jpg")]}, err
+    assert folder_inputs([str(folder / "sub"), str(folder), f"{folder}/"]) == [str(folder)]
 
 
 # ------------------------------------------------------------------ 6. one repeat detection
