@@ -171,7 +171,9 @@ def test_counts_in_words():
 def test_a_resume_refits_the_units_whose_overlay_files_were_deleted(in_process, shared_dir, tmp_path, capsys):
     """``batch DIR --overlays``, then a photo's ``NAME_overlay.png`` (or mesh) deleted: the resume
     says which file is missing, refits that photo's unit only and draws it again (it said "nothing to
-    do"); a deleted partition is refitted as before; without --overlays nothing is redrawn."""
+    do"); without --overlays nothing is redrawn; its ``NAME.json`` alone deleted: refused, one line,
+    nothing touched (the files left are no longer known to be candidefit's), drawn once they are
+    removed; a deleted partition is refitted as before."""
     pytest.importorskip("cv2", reason="drawing the overlay needs OpenCV (the image extra)")
     from candidefit.batch.plan import input_slug
 
@@ -192,6 +194,19 @@ def test_a_resume_refits_the_units_whose_overlay_files_were_deleted(in_process, 
         assert rc == 0 and [u.files for u in in_process] == [(str(folder / "b.jpg"),)], err
         assert _warnings(err) == [f"{sets / gone}: written by an earlier run, missing now; its unit is fitted again"]
         assert (sets / gone).is_file() and "this run: 1 unit, 1 face in" in out_text
+    in_process.clear()
+    (sets / "b.json").unlink()  # its other files no longer known to be candidefit's: refused, nothing touched
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "_lock"}
+    rc, _, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")
+    assert rc == 2 and in_process == [] and err.splitlines()[-1] == (
+        f"candidefit: error: {sets / 'b.json'}: missing, so the files of its overlay set (b_face0.obj, b_face0.ply, "
+        "b_overlay.png) are not known to be candidefit's and a redraw would not replace them: remove them to have "
+        "the set redrawn, or resume without --overlays"), err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "_lock"} == before
+    for p in sets.glob("b_*"):
+        p.unlink()
+    rc, _, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")
+    assert rc == 0 and len(in_process) == 1 and (sets / "b.json").is_file() and (sets / "b_overlay.png").is_file(), err
     in_process.clear()
     (out / in_process_key(folder, 0)).unlink()
     rc, _, err = _main(capsys, "batch", folder, "-o", out, "--overlays", "--no-progress")

@@ -248,7 +248,8 @@ def _overlay_sets(folder: Path) -> list[Path]:
 
 def missing_overlays(out: Path, unit: WorkUnit) -> list[str]:
     """The files of the overlay sets the rows of ``unit``'s partition name (``NAME_overlay.png``, its
-    ``NAME.json`` and the files that lists) that are gone from ``out`` (paths relative to it)."""
+    ``NAME.json`` and the files that lists) that are gone from ``out`` (paths relative to it);
+    InputError for a set whose ``NAME.json`` is gone and other files are not (no run may replace them)."""
     import pyarrow.parquet as pq
 
     path, folder = Path(out) / unit.key, f"{OVERLAYS}/{unit.input}"
@@ -257,11 +258,25 @@ def missing_overlays(out: Path, unit: WorkUnit) -> list[str]:
     drawn = [p for p in pq.read_table(path, columns=["overlay"]).column("overlay").to_pylist() if p]
     missing: list[str] = []
     for png in dict.fromkeys(p for p in drawn if Path(p).parent.as_posix() == folder):  # only its own folder
-        name = f"{Path(png).name.removesuffix('_overlay.png')}.json"
-        listed = listed_files(Path(out) / folder / name) or {}
-        missing += [f"{folder}/{n}" for n in dict.fromkeys([name, Path(png).name, *listed])
+        stem = Path(png).name.removesuffix("_overlay.png")
+        listed = listed_files(Path(out) / folder / f"{stem}.json")
+        if listed is None:
+            _check_orphans(Path(out) / folder, stem)
+        missing += [f"{folder}/{n}" for n in dict.fromkeys([f"{stem}.json", Path(png).name, *(listed or {})])
                     if os.sep not in n and not os.path.lexists(Path(out) / folder / n)]
     return missing
+
+
+def _check_orphans(folder: Path, stem: str) -> None:
+    """InputError when files of the overlay set ``stem`` remain in ``folder`` without its ``stem.json``:
+    no manifest lists them, so a redraw may not replace them."""
+    mine = re.compile(rf"{re.escape(stem)}_(overlay\.png|face[0-9]+\.[a-z.]+)")
+    left = sorted(p.name for p in (folder.iterdir() if folder.is_dir() else ()) if mine.fullmatch(p.name))
+    if left:
+        raise InputError(f"missing, so the files of its overlay set ({', '.join(left[:3])}"
+                         f"{', ...' if len(left) > 3 else ''}) are not known to be candidefit's and a redraw would not "
+                         "replace them: remove them to have the set redrawn, or resume with overlays=False",
+                         folder / f"{stem}.json")
 
 
 def read(out) -> Any:

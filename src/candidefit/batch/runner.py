@@ -354,8 +354,8 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
         retried = _retried(units, previous["units"], out)
         check_unchanged(previous.get("inputs"), records, retried, retry_failed)  # no stale rows beside new ones
     dataset.remove_stale(out)
+    todo, lost = _todo(job, units, retry_failed)  # (may refuse an overlay set: before the manifest is written)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
-    todo, lost = _todo(job, units, retry_failed)
     notes.say(job.warn, todo)
     for line in lost:
         job.warn(line)
