@@ -15,10 +15,11 @@ from typing import Any
 
 from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
+from candidefit.io.fileset import listed_files
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
 __all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "remove_dataset", "read",
-           "remove_stale", "check_folder", "check_owned", "locked", "LOCK"]
+           "remove_stale", "check_folder", "check_owned", "locked", "LOCK", "missing_overlays"]
 
 MANIFEST = "_manifest.json"
 #: The lock file: held (``flock``) by the run writing the dataset, for the whole run.
@@ -151,10 +152,10 @@ def load_manifest(out: Path) -> dict | None:
 def _edited_manifest(data: dict) -> bool:
     """Whether a manifest was changed since :func:`write_manifest` wrote it (the output sets' digest,
     :mod:`candidefit.io.fileset`); False for one without ``outputs`` (an earlier release's)."""
-    from candidefit.io.fileset import _edited
+    from candidefit.io.fileset import manifest_edited
 
     outputs = data.get("outputs")
-    return outputs is not None and (not isinstance(outputs, dict) or _edited(data))
+    return outputs is not None and (not isinstance(outputs, dict) or manifest_edited(data))
 
 
 def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[WorkUnit],
@@ -162,7 +163,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
     """Write the manifest of ``units`` and ``inputs``, keeping the units of ``previous`` this plan lacks,
     with its own digest ``outputs.manifest_sha256`` (as an output set's: :mod:`candidefit.io.fileset`)."""
     from candidefit._version import __version__
-    from candidefit.io.fileset import _own_digest
+    from candidefit.io.fileset import manifest_digest
 
     entries = [{"key": u.key, "source": u.source, "kind": type(u).__name__, "items": u.n_items} for u in units]
     keys = {e["key"] for e in entries}
@@ -173,7 +174,7 @@ def write_manifest(out: Path, fingerprint: str, settings: dict, units: Iterable[
         records = {**(old if isinstance(old, dict) else {}), **records}
     m: dict[str, Any] = {"format": _FORMAT, "fingerprint": fingerprint, "settings": settings, "units": entries,
                          "inputs": records, "version": __version__, "outputs": {}}
-    m["outputs"]["manifest_sha256"] = _own_digest(m)
+    m["outputs"]["manifest_sha256"] = manifest_digest(m)
     write_file(Path(out) / MANIFEST, json.dumps(m, indent=1) + "\n")
     return m
 
@@ -232,7 +233,7 @@ def remove_dataset(out: Path, manifest: dict | None) -> None:
 
 def _overlay_sets(folder: Path) -> list[Path]:
     """The files of the output sets in an overlay ``folder``; InputError for one edited since it was written."""
-    from candidefit.io.fileset import FileSet, listed_files
+    from candidefit.io.fileset import FileSet
 
     files = []
     for m in sorted(folder.glob("*.json")) if folder.is_dir() else []:
@@ -243,6 +244,39 @@ def _overlay_sets(folder: Path) -> list[Path]:
             files.append(folder / name)
         files.append(m)
     return files
+
+
+def missing_overlays(out: Path, unit: WorkUnit) -> list[str]:
+    """The files of the overlay sets the rows of ``unit``'s partition name (``NAME_overlay.png``, its
+    ``NAME.json`` and the files that lists) that are gone from ``out`` (paths relative to it);
+    InputError for a set whose ``NAME.json`` is gone and other files are not (no run may replace them)."""
+    import pyarrow.parquet as pq
+
+    path, folder = Path(out) / unit.key, f"{OVERLAYS}/{unit.input}"
+    if "overlay" not in pq.read_schema(path).names:  # a partition of an earlier release
+        return []
+    drawn = [p for p in pq.read_table(path, columns=["overlay"]).column("overlay").to_pylist() if p]
+    missing: list[str] = []
+    for png in dict.fromkeys(p for p in drawn if Path(p).parent.as_posix() == folder):  # only its own folder
+        stem = Path(png).name.removesuffix("_overlay.png")
+        listed = listed_files(Path(out) / folder / f"{stem}.json")
+        if listed is None:
+            _check_orphans(Path(out) / folder, stem)
+        missing += [f"{folder}/{n}" for n in dict.fromkeys([f"{stem}.json", Path(png).name, *(listed or {})])
+                    if os.sep not in n and not os.path.lexists(Path(out) / folder / n)]
+    return missing
+
+
+def _check_orphans(folder: Path, stem: str) -> None:
+    """InputError when files of the overlay set ``stem`` remain in ``folder`` without its ``stem.json``:
+    no manifest lists them, so a redraw may not replace them."""
+    mine = re.compile(rf"{re.escape(stem)}_(overlay\.png|face[0-9]+\.[a-z.]+)")
+    left = sorted(p.name for p in (folder.iterdir() if folder.is_dir() else ()) if mine.fullmatch(p.name))
+    if left:
+        raise InputError(f"missing, so the files of its overlay set ({', '.join(left[:3])}"
+                         f"{', ...' if len(left) > 3 else ''}) are not known to be candidefit's and a redraw would not "
+                         "replace them: remove them to have the set redrawn, or resume with overlays=False",
+                         folder / f"{stem}.json")
 
 
 def read(out) -> Any:

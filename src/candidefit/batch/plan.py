@@ -26,10 +26,10 @@ from candidefit.batch.units import (
 from candidefit.batch.work import BatchConfig
 from candidefit.errors import InputError
 from candidefit.photo.imaging import IMAGE_SUFFIXES, VIDEO_SUFFIXES, is_image_name, is_video_name, skipped_files_line
-from candidefit.util.files import check_regular_file
+from candidefit.util.files import check_regular_file, unique_inputs
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
-           "keep_whole_videos", "keep_photo_chunks"]
+           "keep_whole_videos", "keep_photo_chunks", "folder_inputs"]
 
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
@@ -236,44 +236,53 @@ def _one_input(source: str, config: BatchConfig, warn: Callable[[str], None],
                      f"({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})", source)
 
 
+def _inside(path: str, folder: str) -> bool:
+    """Whether the real path ``path`` is below the real folder ``folder`` along a path its walk
+    (:func:`_folder_files`) takes: no hidden part."""
+    rel = os.path.relpath(path, folder)
+    return rel != "." and not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts)
+
+
 def _folder_holding(source: str, folders: list[str]) -> str | None:
-    """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo or video
-    ``source`` too, or None."""
+    """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo, video or
+    folder ``source`` too, or None."""
     if not folders:
         return None
     from candidefit.photo.outputs import is_output_image  # as _folder_files: only with a folder input
 
     name = os.path.basename(source)
-    if os.path.isdir(source) or not (is_video_name(name) or is_image_name(name) and not is_output_image(name)):
+    if not (os.path.isdir(source) or is_video_name(name) or is_image_name(name) and not is_output_image(name)):
         return None
     real = os.path.realpath(source)
-    for folder in folders:
-        rel = os.path.relpath(real, folder)
-        if not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts):
-            return folder
-    return None
+    return next((folder for folder in folders if _inside(real, folder)), None)
+
+
+def folder_inputs(sources: Iterable) -> list[str]:
+    """The folder inputs among ``sources`` that no other folder input holds (``DIR DIR/sub``: ``DIR``),
+    as given, once each."""
+    folders = [os.fspath(f) for f in unique_inputs(sources) if os.path.isdir(f)]
+    real = [os.path.realpath(f) for f in folders]
+    return [f for f, r in zip(folders, real, strict=True) if not any(_inside(r, other) for other in real)]
 
 
 def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None],
                overlay_note: OverlayNote | None = None) -> list[WorkUnit]:
     """Every unit of ``inputs``, in input order, each partition once (``warn``: the problems no error
     row records; ``overlay_note(file, line)``: with ``config.overlays``, each overlay set renamed,
-    default said by ``warn``); InputError when no input is given."""
-    sources = [os.fspath(p) for p in inputs]
+    default said by ``warn``); an input given twice is planned once (:func:`unique_inputs`; the
+    caller says it: :func:`~candidefit.util.files.repeated_inputs`); InputError when none is given."""
+    sources = unique_inputs(inputs)
     if not sources:
         raise InputError("no input given (photos, videos, folders, landmark files or MUCT tables)", param="inputs")
     note = (overlay_note or (lambda _file, line: warn(line))) if config.overlays else None
     units: list[WorkUnit] = []
     seen: set[str] = set()
-    given: set[str] = set()
-    folders = [os.path.realpath(f) for f in sources if os.path.isdir(f)]
+    folders = [os.path.realpath(f) for f in folder_inputs(sources)]
     for source in sources:
-        if os.path.realpath(source) in given:  # given twice: planned once (util.files.repeated_inputs warns)
-            continue
-        given.add(os.path.realpath(source))
         folder = _folder_holding(source, folders)
         if folder is not None:
-            warn(f"{source}: also in the folder input {folder}; fitted once, as the folder's")
+            what = "a folder inside" if os.path.isdir(source) else "also in"  # DIR DIR/sub: its files once
+            warn(f"{source}: {what} the folder input {folder}; fitted once, as the folder's")
             continue
         try:
             planned = _one_input(source, config, warn, note)

@@ -16,7 +16,7 @@ from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
-from candidefit.batch.plan import keep_photo_chunks, keep_whole_videos, plan_units
+from candidefit.batch.plan import folder_inputs, keep_photo_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
@@ -26,6 +26,7 @@ from candidefit.util.atomic import write_file
 from candidefit.util.files import repeated_inputs
 from candidefit.util.paths import output_folder, shown_path
 from candidefit.util.signals import quiet_forks, signal_of
+from candidefit.util.words import counted
 from candidefit.util.workers import usable_cpus
 
 __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOUT_S"]
@@ -271,7 +272,7 @@ def run(inputs: Sequence | str | os.PathLike, out, config: BatchConfig | None = 
     summary = BatchSummary(output=str(out))
     try:
         with output_folder(out), dataset.locked(out):  # one run at a time; a refused run leaves nothing behind
-            folders = [os.fspath(s) for s in inputs if os.path.isdir(s)]
+            folders = folder_inputs(inputs)  # DIR DIR/sub: DIR's record holds sub's files
             _run_dataset(job, units, notes, folders, (resume, retry_failed), summary)
     except KeyboardInterrupt as exc:
         with suppress(OSError):  # the workers have ended: their unfinished files go
@@ -353,11 +354,11 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
         retried = _retried(units, previous["units"], out)
         check_unchanged(previous.get("inputs"), records, retried, retry_failed)  # no stale rows beside new ones
     dataset.remove_stale(out)
+    todo, lost = _todo(job, units, retry_failed)  # (may refuse an overlay set: before the manifest is written)
     manifest = dataset.write_manifest(out, fingerprint, settings, units, previous, records)
-    on_disk = dataset.done_keys(out)
-    # retry_failed: also those on disk with an error row
-    todo = [u for u in units if u.key not in on_disk or (retry_failed and _count(out, [u.key])[1])]
     notes.say(job.warn, todo)
+    for line in lost:
+        job.warn(line)
     _say_done_without_overlays(job, [u for u in units if u not in todo])
     total = sum(u.n_items for u in units)
     done = total - sum(u.n_items for u in todo)
@@ -371,12 +372,31 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
     summary.faces_run = _count(out, [u.key for u in todo])[0]
 
 
+def _todo(job: _Job, units, retry_failed: bool) -> tuple[list, list[str]]:
+    """The units to fit: those not on disk, with ``retry_failed`` those holding an error row, with
+    ``overlays`` those whose overlay files are gone (:func:`~candidefit.batch.dataset.missing_overlays`;
+    one line each, naming the first)."""
+    on_disk = dataset.done_keys(job.out)
+    todo, lost = [], []
+    for u in units:
+        gone = (dataset.missing_overlays(job.out, u) if u.key in on_disk and job.config.overlays and u.draws_overlays
+                else [])
+        if gone:
+            more = f" (and {counted(len(gone) - 1, 'more file')})" if len(gone) > 1 else ""
+            lost.append(f"{job.out / gone[0]}: written by an earlier run, missing now{more}; its unit is fitted "
+                        "again")
+        if u.key not in on_disk or gone or (retry_failed and _count(job.out, [u.key])[1]):
+            todo.append(u)
+    return todo, lost
+
+
 def _say_done_without_overlays(job: _Job, done: list) -> None:
     """With ``overlays``, one warning for the units already done that have no overlay folder (fitted
     without ``--overlays``: a resume draws none for them)."""
     without = {u.input for u in done if u.draws_overlays and not (job.out / "_overlays" / u.input).is_dir()}
     if job.config.overlays and without:
-        job.warn(f"{len(without)} input(s) already done have no overlays (fitted without overlays; "
+        have = "input already done has" if len(without) == 1 else "inputs already done have"
+        job.warn(f"{len(without)} {have} no overlays (fitted without overlays; "
                  f"e.g. {sorted(without)[0]}): only the units fitted now get them; resume=False draws every one")
 
 
@@ -442,7 +462,7 @@ def _run_units(job: _Job, todo, summary: BatchSummary, done: int, total: int) ->
         summary.workers = len(info.get("workers", {}))
         summary.scheduler = str(info.get("address", job.scheduler or ""))
         summary.dashboard = c.dashboard
-        job.report(f"cluster: {summary.scheduler}, {summary.workers} worker(s)")
+        job.report(f"cluster: {summary.scheduler}, {counted(summary.workers, 'worker')}")
         job.report(f"dashboard: {summary.dashboard or 'not available (pip install bokeh)'}")
         client.register_plugin(BatchPlugin(job.model), name=PLUGIN_NAME)
         job.progress(done, total)
