@@ -268,7 +268,10 @@ def test_pose_lines_print_no_negative_zero():
 
     pose = SimpleNamespace(to_dict=lambda: {"yaw": -0.3, "pitch": -0.04, "roll": -1.6})
     diag = SimpleNamespace(reprojection_rmse_px=1.0, e_flip=0)
-    result = SimpleNamespace(pose=pose, parameters=SimpleNamespace(a=[0.5, -0.25]), diagnostics=diag)
+    params = SimpleNamespace(a=[0.5, -0.25], animation_ids=("AUV0", "AUV1"), undetermined=())
+    result = SimpleNamespace(pose=pose, parameters=params, diagnostics=diag)
     face = SimpleNamespace(result=result, box=(0, 0, 10, 10), confidence=None, timing={"fit": 0.1})
     assert pose_line(3, face, ["AUV0", "AUV1"], strongest=1) == "frame 3: yaw/pitch/roll 0/0/-2 deg; AUV0 +0.50"
     assert "yaw/pitch/roll -0.3/0.0/-1.6 deg" in _face_line(0, face)
+    result.parameters = SimpleNamespace(a=[0.5, -0.25], animation_ids=("AUV0", "AUV1"), undetermined=("AUV0",))
+    assert pose_line(3, face, ["AUV0", "AUV1"], strongest=1).endswith("AUV1 -0.25")  # AUV0: not determined

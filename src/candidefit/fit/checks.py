@@ -336,6 +336,6 @@ def pose_checks(pose, reason: str | None, numeric: list) -> list[FitWarning]:
     elif (pose.anisotropy or 1.0) > MAX_POSE_ANISOTROPY:
         out.append(FitWarning("pose_unreliable", f"the feature points need a {pose.anisotropy - 1:.0%} "
                               f"stretch in one direction that no rigid turn of the fitted face explains "
-                              f"(anisotropy {pose.anisotropy:.3g} > {MAX_POSE_ANISOTROPY:g}): the head pose "
+                              f"(anisotropy {pose.anisotropy:.5g} > {MAX_POSE_ANISOTROPY:g}): the head pose "
                               "may be off by more than 10°"))
     return out

@@ -116,11 +116,14 @@ def open_source(source: str) -> VideoFrames:
 
 
 def pose_line(index: int, face, names: tuple[str, ...] | list[str], strongest: int = 3) -> str:
-    """One frame's line: the head pose (degrees) and the ``strongest`` action units (``names``) by magnitude."""
+    """One frame's line: the head pose (degrees) and the ``strongest`` action units (``names``) by
+    magnitude, leaving out those these landmarks do not determine (``parameters.undetermined``)."""
     if face is None:
         return f"frame {index}: no face"
-    a = np.asarray(face.result.parameters.a, dtype=float)
-    top = np.argsort(-np.abs(a))[:strongest]
+    p = face.result.parameters
+    a = np.asarray(p.a, dtype=float)
+    magnitude = np.where([i in p.undetermined for i in p.animation_ids], -1.0, np.abs(a))
+    top = np.argsort(-magnitude, kind="stable")[:strongest]
     units = ", ".join(f"{names[k]} {a[k]:+.2f}" for k in top)
     return f"frame {index}: yaw/pitch/roll {ypr_text(face.result)} deg; {units}"
 
