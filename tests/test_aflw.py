@@ -618,6 +618,32 @@ def test_the_terminal_shows_the_photo_path_table(tmp_path, model, capsys):
 
 
 @needs_aflw
+def test_faces_limits_the_photo_path_and_the_report_says_what_ran(tmp_path, model, monkeypatch):
+    """``faces=2`` runs the first 2 of the nine photo-path images (it ran all nine and said "9 images"
+    whatever ``--faces``): the JSON and the heading say 2 of the 9, and through which detectors."""
+    pytest.importorskip("dlib")
+    import candidefit.photo.pipeline as pipeline
+    from candidefit.evaluation.aflw import AflwConfig, run_aflw
+    from candidefit.evaluation.aflw_report import aflw_markdown_report, photo_title
+    from candidefit.photo.pipeline import ImageFit
+
+    fitted: list[str] = []
+    monkeypatch.setattr(pipeline, "fit_image", lambda path, *a, **k: fitted.append(Path(path).name) or ImageFit(
+        path, None, (450, 450), (), 0, {}))  # no face: the rows say so, no detector run
+    folder = _small_copy(tmp_path, rows=3)
+    summary, _ = run_aflw(AflwConfig(aflw=folder, sets=("pt3d68",), faces=2, variants=("A6-WP",)), model,
+                          warn=lambda _m: None)
+    photos = summary["photos"]
+    first = sorted(p.name for p in (AFLW / "images").glob("*.jpg"))[:2]
+    assert summary["faces"] == 2 and photos["images"] == 2 and photos["images_in_folder"] == 9
+    assert sorted(set(fitted)) == first and [r["image"] for r in photos["rows"]] == first * len(photos["detectors"])
+    title = photo_title(photos)
+    assert title == f"The photo path (DLT-S-λ): 2 of the 9 images, through {' and '.join(photos['detectors'])}"
+    assert f"## {title}" in aflw_markdown_report(summary)
+    assert photo_title({**photos, "images": 9}).startswith("The photo path (DLT-S-λ): 9 images, through ")
+
+
+@needs_aflw
 def test_read_aflw_says_of_a_landmark_row_without_a_pose_and_of_two_image_sizes(tmp_path):
     """A landmark row whose id no pose row has, and a face whose two landmark files give other image
     sizes: each skipped once with a line naming file and line (they were ignored, or the first

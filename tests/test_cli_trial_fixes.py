@@ -78,18 +78,20 @@ def test_muct_targets_show_the_time_only_for_the_full_run():
     import copy
     import json
 
-    from candidefit.evaluation.report import muct_tables
+    from candidefit.evaluation.report import TARGET_NAMES, muct_tables
 
     full = json.loads((Path(__file__).parents[1] / "docs/evaluation/muct/results.json").read_text(encoding="utf-8"))
     rows = {r[0]: r for r in muct_tables(full)["targets (DLT-S-lambda)"][1]}
-    assert rows["time_5000_faces_9_variants_jobs2"][1:] == ["111 s", "300 s", "met"]
-    assert rows["mse_frontal_vs_dlt"][3] == "missed"
+    assert list(rows) == [TARGET_NAMES[k] for k in full["targets"]]  # readable names, not the JSON's keys
+    assert rows["time of 5,000 faces × 9 variants, 2 jobs"][1:] == ["111 s", "300 s", "met"]
+    assert rows["frontal MSE over DLT's"][1:] == ["2.23", "2", "missed"]
+    assert not any("_" in name for name in rows)
     quick = copy.deepcopy(full)
     quick["faces"], quick["jobs"] = 20, 1
     quick["targets"]["time_5000_faces_9_variants_jobs2"]["met"] = None  # as muct_targets says of such a run
     quick["paper_protocol"]["faces"] = 1
     tables = muct_tables(quick)
-    assert [r[0] for r in tables["targets (DLT-S-lambda)"][1]] == [k for k in rows if not k.startswith("time_")]
+    assert [r[0] for r in tables["targets (DLT-S-lambda)"][1]] == [k for k in rows if not k.startswith("time ")]
     assert "paper protocol: 1 frontal face (paper: 104)" in tables and "all 20 faces (all)" in tables
     assert not any("issue" in title for title in tables)
 

@@ -216,7 +216,8 @@ def muct(
 def aflw2000(
     aflw: Path | None = typer.Option(None, "--aflw", help="AFLW2000-3D folder (default ../shared/aflw2000)."),
     landmarks: str = typer.Option("both", "--landmarks", help="Landmark set: pt3d68, reannotated or both."),
-    faces: int | None = typer.Option(None, "--faces", help="Only the first N faces of the protocol (by index)."),
+    faces: int | None = typer.Option(None, "--faces", help="Only the first N faces of the protocol (by index) and "
+                                     "of the photo path's images (by name)."),
     no_detect: bool = typer.Option(False, "--no-detect", help="No photo path (the nine images through dlib and "
                                    "MediaPipe)."),
     variants: str | None = VariantsOpt, jobs: int = JobsOpt, output: Path | None = OutputOpt,

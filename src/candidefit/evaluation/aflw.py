@@ -387,7 +387,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     records = [r for recs in done for r in recs]
     info = {"faces": len(faces), "rows": data.rows, "skipped": [str(s) for s in data.skipped]}
     summary = summarise_aflw(records, config, baselines, info)
-    summary["photos"] = photo_poses(config.aflw / "images", model, _warn) if config.photos else None
+    summary["photos"] = photo_poses(config.aflw / "images", model, _warn, config.faces) if config.photos else None
     summary["warnings"] = warnings_
     summary["wall_time_s"] = time.perf_counter() - t0
     return {**provenance(model), **summary}, records
@@ -441,14 +441,17 @@ def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple
     return truths
 
 
-def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
-    """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
-    image and detector the angles and geodesic error, per detector the MAE and median; a detector not
-    installed or a bad ``.mat``: left out with one warning line; no image: None."""
-    truths = _photo_truths(folder, warn)
-    if not truths:
+def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None],
+                faces: int | None = None) -> dict | None:
+    """The images of ``folder`` with a ``.mat`` pose (the first ``faces`` by name, if given: ``images`` of
+    ``images_in_folder``) through ``fit_image`` with dlib and MediaPipe: per image and detector the angles
+    and geodesic error, per detector the MAE and median; a detector not installed or a bad ``.mat``: left
+    out with one warning line; no image: None."""
+    found = _photo_truths(folder, warn)
+    if not found:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
         return None
+    truths = dict(list(found.items())[:faces])
     detectors = installed_detectors(("dlib", "mediapipe"), warn, "photo path: {} left out")
     rows = [_photo_row(p, truth, name, det, model, warn)
             for name, det in detectors.items() for p, truth in truths.items()]
@@ -459,4 +462,5 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
         per[name] = {"images": sum(r["detector"] == name for r in rows), "posed": len(ok),
                      "mae_deg": stat(np.mean, [np.mean(np.abs(v)) for v in err.values()]) if ok else None,
                      "geodesic_median_deg": stat(np.median, [r["geodesic_deg"] for r in ok])}
-    return {"folder": str(folder), "images": len(truths), "detectors": per, "rows": rows}
+    return {"folder": str(folder), "images": len(truths), "images_in_folder": len(found), "detectors": per,
+            "rows": rows}

@@ -91,9 +91,11 @@ def uncertainty_table(summary: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def photo_title(photos: dict) -> str:
-    """The photo path's heading: ``The photo path (DLT-S-λ): 9 images``."""
-    n = photos["images"]
-    return f"The photo path (DLT-S-λ): {n} image{'s' if n != 1 else ''}"
+    """The photo path's heading, what it ran: ``The photo path (DLT-S-λ): 3 of the 9 images, through dlib
+    and mediapipe`` (all of them: ``9 images``)."""
+    n, found = photos["images"], photos.get("images_in_folder", photos["images"])
+    count = f"{n} of the {found} images" if n < found else f"{n} image{'s' if n != 1 else ''}"
+    return f"The photo path (DLT-S-λ): {count}, through {' and '.join(photos['detectors']) or 'no detector'}"
 
 
 def photo_table(photos: dict) -> tuple[list[str], list[list[str]]]:

@@ -24,7 +24,7 @@ from candidefit.util.paths import shown_path
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "check_run_folder", "faces_text"]
+           "table_csv", "commit_run", "check_run_folder", "faces_text", "TARGET_NAMES"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
@@ -474,12 +474,21 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
             out[title] = (heads, [[v] + [cell(cams[c]["variants"][v]) for c in cams] for v in summary["variants"]])
     if tg := summary.get("targets"):  # the time target is of the full run only (5000 faces, 9 variants, 2 jobs)
         out["targets (DLT-S-lambda)"] = (["target", "value", "bound", ""], [
-            [k, _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
+            [TARGET_NAMES.get(k, k), _target_cell(k, t["value"]), _target_cell(k, t["bound"]),
              "–" if t["met"] is None else ("met" if t["met"] else "missed")] for k, t in tg.items()
             if not (k.startswith("time_") and t["met"] is None)])
     if (it := summary.get("identity_transfer")) and it.get("overall"):
         out.update(identity_tables(it))
     return out
+
+
+#: The MUCT targets (the keys of the JSON's ``targets``) as their table names them.
+TARGET_NAMES = {"fold_free_all": "fold-free faces, all", "fold_free_every_camera": "fold-free faces, worst camera",
+                "fold_free_frontal": "fold-free frontal faces", "mse_frontal_vs_dlt": "frontal MSE over DLT's",
+                "mse_below_a6_wp_faces": "faces with MSE below A6-WP's",
+                "identity_icc_above_a6_wp_and_dlt": "identity ICC above A6-WP's and DLT's",
+                "mirror_yaw_deg_median": "mirror Δyaw° median",
+                "time_5000_faces_9_variants_jobs2": "time of 5,000 faces × 9 variants, 2 jobs"}
 
 
 def _paper(x) -> str:
