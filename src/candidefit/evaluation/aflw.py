@@ -224,9 +224,9 @@ def _timed(fn) -> tuple[Any, float, str | None]:
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
-    eos, morph, mapper, edges, contour, model_contour = worker.eos
+    eos, morph, mapper, *contours = worker.eos
     _, rp, _, _ = eos.fitting.fit_shape_and_pose(morph, eos_landmarks(eos, landmarks), mapper, int(size[0]),
-                                                 int(size[1]), edges, contour, model_contour)
+                                                 int(size[1]), *contours)
     return aflw_rotation_from_camera(camera_rotation_from_opengl(np.asarray(rp.get_modelview())[:3, :3]))
 
 
@@ -318,14 +318,10 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
-    out["pitch_bias_frontal_deg"] = stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]])
-    out["faces"] = len(recs)
-    out["no_pose"] = int(sum(not r.ok for r in recs))
-    out["errors"] = sorted({r.error for r in recs if r.error})[:5]
-    out["bins"] = {}
-    for k, (lo, hi) in enumerate(YAW_BINS):
-        last = k == len(YAW_BINS) - 1
-        sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | last)
+    out.update(pitch_bias_frontal_deg=stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]]), faces=len(recs),
+               no_pose=int(sum(not r.ok for r in recs)), errors=sorted({r.error for r in recs if r.error})[:5], bins={})
+    for k, (lo, hi) in enumerate(YAW_BINS):  # the last bin also takes |yaw| >= its end
+        sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | (k == len(YAW_BINS) - 1))
         out["bins"][_bin_key(lo, hi)] = _error_stats({a: v[sel] for a, v in e.items()})
     out["ms_per_face"] = stat(np.median, [r.ms for r in recs])
     out.update(_uncertainty_stats([r for r in recs if r.ok]))

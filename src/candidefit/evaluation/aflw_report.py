@@ -18,10 +18,10 @@ from candidefit.evaluation.report import (
     _pct,
     _plt,
     _save,
+    _section,
     _title,
     commit_run,
     faces_text,
-    markdown_table,
     table_csv,
 )
 
@@ -66,9 +66,7 @@ def before_table(summary: dict) -> tuple[list[str], list[list[str]]]:
                                                                    "pitch bias°")] + ["CPU ms/face"]
     rows = []
     for name in KEY_METHODS:
-        found = [_entries(summary["sets"][s]).get(name) for s in sets]
-        ms = [m for m in found if m is not None]
-        if len(ms) < len(found):
+        if None in (ms := [_entries(summary["sets"][s]).get(name) for s in sets]):  # not in every set
             continue
         keys = ("mae_deg", "geodesic_median_deg", "over_10deg_fraction", "pitch_bias_frontal_deg")
         rows.append([name, *(x for m in ms for x in _cells(m, keys)), _fmt(ms[0]["ms_per_face"])])
@@ -183,29 +181,26 @@ def _protocol_lines(summary: dict) -> list[str]:
 def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
     """The Markdown report of an AFLW run (``plots``: name -> relative PNG path)."""
     plots = plots or {}
-    parts = _title("AFLW2000-3D head pose", command) + [*_protocol_lines(summary), "", "## Headline", "",
-                                                         markdown_table(*before_table(summary)), ""]
-    for title, (h, rows) in aflw_tables(summary).items():
-        parts += [f"## {title}", "", markdown_table(h, rows), ""]
+    parts = _title("AFLW2000-3D head pose", command) + [*_protocol_lines(summary), ""]
+    parts += _section("Headline", before_table(summary))
+    for title, table in aflw_tables(summary).items():
+        parts += _section(title, table)
     parts += ["Columns: MAE the mean absolute error of AFLW's yaw, pitch and roll (degrees), `mean MAE` their "
               "mean; geodesic the angle of the rotation between estimate and truth (median, 95th percentile); "
               "`> 10°` the fraction of faces with any of the three angles off by more than 10°; pitch bias the "
               "mean signed pitch error (estimate − truth, AFLW's sign: > 0 chin up) of the faces with |yaw| < "
               "30°; `no pose` faces without a head pose (left out of the errors).", ""]
-    unc = uncertainty_table(summary)
-    if unc[1]:
-        parts += ["## Standard errors and `pose_unreliable`", "", markdown_table(*unc), "",
-                  "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
-                  "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
-                  "among the others.", ""]
+    if (unc := uncertainty_table(summary))[1]:
+        parts += _section("Standard errors and `pose_unreliable`", unc,
+                          "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
+                          "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
+                          "among the others.", "")
     parts += _images(plots, {"geodesic": "geodesic error per method", "yaw_bins": "MAE per |yaw| bin",
                              "pitch_error": "pitch error against yaw"})
-    photos = summary.get("photos")
-    if photos and photos["rows"]:
-        parts += [f"## {photo_title(photos)}", "",
-                  markdown_table(*photo_table(photos)), "",
-                  "; ".join(f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic "
-                            f"median {_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), ""]
+    if (photos := summary.get("photos")) and photos["rows"]:
+        parts += _section(photo_title(photos), photo_table(photos), "; ".join(
+            f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic median "
+            f"{_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), "")
     return "\n".join(parts)
 
 

@@ -236,20 +236,17 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
     for r in rows:
         if not r.mirrored:
             shots.setdefault((r.subject, r.session, r.mark), {})[r.camera] = r
-    cams = sorted({c for s in shots.values() for c in s} - {reference})
     pairs = {}
-    for c in cams:
-        yaws, pitches = [], []
-        for s in shots.values():
-            if reference in s and c in s:
-                yaws.append(s[c].yaw - s[reference].yaw)
-                pitches.append(s[c].pitch - s[reference].pitch)
-        dy, dp = np.array(yaws, float), np.array(pitches, float)
-        dy, dp = dy[np.isfinite(dy)], dp[np.isfinite(dp)]
-        pairs[f"{reference}-{c}"] = {"shots": int(dy.size), "yaw_diff_mean_deg": float(dy.mean()) if dy.size else None,
-                                     "yaw_diff_sd_deg": float(dy.std(ddof=1)) if dy.size > 1 else None,
-                                     "pitch_diff_mean_deg": float(dp.mean()) if dp.size else None,
-                                     "pitch_diff_sd_deg": float(dp.std(ddof=1)) if dp.size > 1 else None}
+    for c in sorted({c for s in shots.values() for c in s} - {reference}):
+        pair: dict = {}
+        for angle in ("yaw", "pitch"):
+            d = np.array([getattr(s[c], angle) - getattr(s[reference], angle) for s in shots.values()
+                          if reference in s and c in s], float)
+            d = d[np.isfinite(d)]
+            pair.setdefault("shots", int(d.size))  # the yaw's
+            pair[f"{angle}_diff_mean_deg"] = float(d.mean()) if d.size else None
+            pair[f"{angle}_diff_sd_deg"] = float(d.std(ddof=1)) if d.size > 1 else None
+        pairs[f"{reference}-{c}"] = pair
     ys = [p["yaw_diff_sd_deg"] for p in pairs.values() if p["yaw_diff_sd_deg"] is not None]
     ps = [p["pitch_diff_sd_deg"] for p in pairs.values() if p["pitch_diff_sd_deg"] is not None]
     return {"yaw_sd_deg": float(np.mean(ys)) if ys else None,

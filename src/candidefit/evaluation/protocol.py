@@ -266,13 +266,10 @@ class FitRecord:
 
 def _params_of(res) -> dict:
     """Pose (degrees; NaN without one) and parameters of a fit, NaN for the units it did not estimate."""
-    pose = res.pose
+    pose, p = res.pose, res.parameters
     yaw, pitch, roll = (math.nan,) * 3 if pose is None else (pose.yaw, pose.pitch, pose.roll)
-    p = res.parameters
-    shape = np.full(p.s.size, np.nan)
-    shape[list(p.estimated_shape)] = p.s[list(p.estimated_shape)]
-    anim = np.full(p.a.size, np.nan)
-    anim[list(p.estimated_animation)] = p.a[list(p.estimated_animation)]
+    shape, anim = (np.where(np.isin(np.arange(x.size), list(est)), x, np.nan)
+                   for x, est in ((p.s, p.estimated_shape), (p.a, p.estimated_animation)))
     return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()), "animation": tuple(anim.tolist())}
 
 

@@ -99,9 +99,12 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str
     """A GitHub-flavoured Markdown table; a ``|`` inside a cell (``|yaw|``) is escaped, not a cell border."""
     def line(cells: Sequence[str]) -> str:
         return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
-    out = [line(headers), "|" + "|".join("---" for _ in headers) + "|"]
-    out += [line(r) for r in rows]
-    return "\n".join(out)
+    return "\n".join([line(headers), "|" + "---|" * len(headers), *map(line, rows)])
+
+
+def _section(title: str, table: tuple[Sequence[str], Sequence[Sequence[str]]], *after: str) -> list[str]:
+    """The Markdown lines of a ``## title`` heading, its table and the lines ``after``."""
+    return [f"## {title}", "", markdown_table(*table), "", *after]
 
 
 def sweep_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
@@ -368,10 +371,8 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
     groups = _groups(summary)
     blocks = [(None, summary)] if groups == [None] else [(g, {**summary, **summary["groups"][g]}) for g in groups]
     for g, block in blocks:
-        parts += ["## Variants" + ("" if g is None else f": group `{g}` ({len(block['faces'])} faces)"), ""]
-        h, rows = main_table(block)
-        parts += [markdown_table(h, rows), ""]
-        parts += _comparison_lines(block)
+        parts += _section("Variants" + ("" if g is None else f": group `{g}` ({len(block['faces'])} faces)"),
+                          main_table(block), *_comparison_lines(block))
     parts += ["Columns: `mse_px2` the paper's MSE (mean over faces); `×floor` its ratio to the noise "
               "floor (the true model's MSE against the noisy points); `faces flipped` the fraction of "
               "faces with `E_flip > 0`; AU/SU estimated action/shape units; `vertex_mse` mean squared 3D "
@@ -383,13 +384,11 @@ def markdown_report(summary: dict, plots: dict[str, str] | None = None, command:
         parts += [f"Reference: the undeformed mean face has `vertex_mse` {_fmt(neutral)} "
                   "(estimating nothing); a fit must go below it to have helped the mesh.", ""]
     parts += _images(plots, {"boxplots": "MSE and E_flip per variant", "per_face": "per-face MSE and E_flip"})
-    est = summary.get("estimable")
-    if est:
-        parts += ["## Estimable parameters", "",
-                  markdown_table(["scheme", "pairs", "action units", "shape units", "subsets (SU+AU)"],
-                                 [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]),
-                                   _subsets(v)] for k, v in est.items()]),
-                  "", "(paper, 49 MUCT points: 38 action units, 12 shape units)", ""]
+    if est := summary.get("estimable"):
+        rows = [[k, str(v["pairs"]), str(v["animation_units"]), str(v["shape_units"]), _subsets(v)]
+                for k, v in est.items()]
+        parts += _section("Estimable parameters", (["scheme", "pairs", "action units", "shape units",
+                          "subsets (SU+AU)"], rows), "(paper, 49 MUCT points: 38 action units, 12 shape units)", "")
     for name, (_, title, *_) in SWEEPS.items():
         tables = [(g, sweep_tables(block).get(name)) for g, block in blocks]
         if not any(t for _, t in tables):
@@ -590,8 +589,8 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               + _load_line(summary)]
     parts += [f"- skipped: {w}" for w in summary["skipped_rows"]]
     parts.append("")
-    for title, (h, rows) in muct_tables(summary).items():
-        parts += [f"## {title[0].upper() + title[1:]}", "", markdown_table(h, rows), ""]
+    for title, table in muct_tables(summary).items():
+        parts += _section(title[0].upper() + title[1:], table)
         if title.startswith("paper protocol") and pp.get("reduction"):
             red = pp["reduction"]
             parts += [f"A6-WP → DLT-S-λ: MSE {_fmt(red['mse_px2'][0])} → {_fmt(red['mse_px2'][1])} px² "
@@ -616,16 +615,14 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
                                 or "none"), ""]
     cons = summary["consistency"].get("DLT-S-lambda")
     if cons:
-        rows = [[k, *_cells(p, ("shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
-                                "pitch_diff_sd_deg"))] for k, p in cons["rig"]["pairs"].items()]
-        if rows:
-            parts += ["## Rig consistency (DLT-S-lambda)", "",
-                      markdown_table(["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"],
-                                     rows), ""]
-        rows = [[n, *_cells(u, ("icc", "within_over_between", "faces"))] for n, u in cons["identity"]["units"].items()]
-        if rows:
-            parts += ["## Identity consistency per shape unit (DLT-S-lambda)", "",
-                      markdown_table(["shape unit", "ICC", "σw/σb", "faces"], rows), ""]
+        if rows := [[k, *_cells(p, ("shots", "yaw_diff_mean_deg", "yaw_diff_sd_deg", "pitch_diff_mean_deg",
+                                    "pitch_diff_sd_deg"))] for k, p in cons["rig"]["pairs"].items()]:
+            parts += _section("Rig consistency (DLT-S-lambda)",
+                              (["cameras", "shots", "yaw diff mean°", "SD°", "pitch diff mean°", "SD°"], rows))
+        if rows := [[n, *_cells(u, ("icc", "within_over_between", "faces"))]
+                    for n, u in cons["identity"]["units"].items()]:
+            parts += _section("Identity consistency per shape unit (DLT-S-lambda)",
+                              (["shape unit", "ICC", "σw/σb", "faces"], rows))
         m = cons["mirror"]
         parts += ["## Mirror consistency (DLT-S-lambda)", "",
                   f"{m['faces']} face/mirror pairs: median |yaw + yaw′| {_fmt(m['yaw_deg_median'])}° "

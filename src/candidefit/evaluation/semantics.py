@@ -322,13 +322,8 @@ def _clip_rows(clip: str, detector: str, model: CandideModel, progress=None, exp
 def _episodes(blink: np.ndarray, bridge: int = 2) -> list[tuple[int, int]]:
     """The runs of blink frames, runs less than ``bridge`` + 1 frames apart merged: ``(first, last)``."""
     idx = np.flatnonzero(blink)
-    out: list[list[int]] = []
-    for k in map(int, idx):
-        if out and k - out[-1][1] <= bridge + 1:
-            out[-1][1] = k
-        else:
-            out.append([k, k])
-    return [(a, b) for a, b in out]
+    cut = np.flatnonzero(np.diff(idx) > bridge + 1)  # the last blink frame of each run but the last
+    return list(zip(np.r_[idx[:1], idx[cut + 1]].tolist(), np.r_[idx[cut], idx[-1:]].tolist(), strict=True))
 
 
 def _lag(gap: np.ndarray, closed: np.ndarray, lo: int, hi: int, max_lag: int = 3) -> int | None:
