@@ -155,11 +155,9 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
             out["proposed_fixed_contour"] = _timed_fits(Fitter(model, scheme, method=PROPOSED, contour="fixed"),
                                                         faces, repeat)
             out["pose_ms_median"] = _timed_pose(Fitter(model, scheme, method=PROPOSED), faces, repeat)
-            out["fit_and_pose_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
-    if PROPOSED in out["methods"]:
-        out["proposed_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
-        out["proposed_wall_ms_median"] = out["methods"][PROPOSED]["wall_ms_median"]
-        out["proposed_fixed_contour_ms_median"] = out["proposed_fixed_contour"]["cpu_ms_median"]
+            out["fit_and_pose_ms_median"] = out["proposed_ms_median"] = out["methods"][PROPOSED]["cpu_ms_median"]
+            out["proposed_wall_ms_median"] = out["methods"][PROPOSED]["wall_ms_median"]
+            out["proposed_fixed_contour_ms_median"] = out["proposed_fixed_contour"]["cpu_ms_median"]
     for key in ("pose_ms_median", "fit_and_pose_ms_median"):
         out.setdefault(key, None)
     if REFERENCE in out["methods"]:
@@ -169,9 +167,7 @@ def run_benchmark(model: CandideModel, n: int = 50, seed: int = 0, methods=None,
     out.update({f"fit_many_{k}": v for k, v in many.items()})
     with one_cpu():  # eos timed as the fits are
         eos = run_eos_on_faces(eos_dir, faces, repeat) if eos_dir is not None else None
-    for key in _EOS_KEYS:
-        out[key] = eos[key] if eos else None
-    out["eos_faces"] = eos["faces"] if eos else 0
+    out.update({key: eos[key] if eos else None for key in _EOS_KEYS}, eos_faces=eos["faces"] if eos else 0)
     out["eos_ratio"] = _ratio(out["eos_ms_median"], out.get("proposed_ms_median"))
     out["eos_no_contour_ratio"] = _ratio(out["eos_no_contour_ms_median"], out.get("proposed_fixed_contour_ms_median"))
     return out
