@@ -66,7 +66,9 @@ def before_table(summary: dict) -> tuple[list[str], list[list[str]]]:
                                                                    "pitch bias°")] + ["CPU ms/face"]
     rows = []
     for name in KEY_METHODS:
-        if None in (ms := [_entries(summary["sets"][s]).get(name) for s in sets]):  # not in every set
+        found = [_entries(summary["sets"][s]).get(name) for s in sets]
+        ms = [m for m in found if m is not None]
+        if len(ms) < len(found):
             continue
         keys = ("mae_deg", "geodesic_median_deg", "over_10deg_fraction", "pitch_bias_frontal_deg")
         rows.append([name, *(x for m in ms for x in _cells(m, keys)), _fmt(ms[0]["ms_per_face"])])
