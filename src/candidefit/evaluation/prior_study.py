@@ -88,33 +88,30 @@ def study_configs(sweeps: dict[str, Sequence[float]] | None = None) -> list[Stud
     return out
 
 
-def _per_subject(shapes, subjects) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per subject (sorted), each unit's variance over its images and its mean: two (G, K) arrays;
-    None with fewer than two subjects."""
-    S, subj = np.asarray(shapes, dtype=float), np.asarray(subjects)
-    names = sorted(set(subj.tolist()))
-    if len(names) < 2:
-        return None
-    return np.array([S[subj == s].var(axis=0) for s in names]), np.array([S[subj == s].mean(axis=0) for s in names])
-
-
 def identity_spread(shapes: np.ndarray, subjects: Sequence, scale: np.ndarray | None = None) -> float:
     """``√(mean_subject Σ_j var_within(s_j) / Σ_j var_between(s̄_j))`` of the ``shapes`` (F, 14) by
     ``subjects``, each unit times ``scale`` if given: 0 when a subject's images give one shape, 1
     when they vary as much as the subjects do, NaN with fewer than two subjects."""
-    if (per := _per_subject(np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale)),
-                            subjects)) is None:
+    S = np.asarray(shapes, dtype=float) * (1.0 if scale is None else np.asarray(scale))
+    subj = np.asarray(subjects)
+    names = sorted(set(subj.tolist()))
+    if len(names) < 2:
         return float("nan")
-    within, between = np.mean(per[0].sum(axis=1)), np.sum(per[1].var(axis=0))
+    within = np.mean([np.sum(S[subj == s].var(axis=0)) for s in names])
+    between = np.sum(np.array([S[subj == s].mean(axis=0) for s in names]).var(axis=0))
     return float(math.sqrt(within / between)) if between > 0 else float("nan")
 
 
 def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
     """Mean over the varying shape units of ``σ_b²/(σ_b² + σ_w²)`` (the variance of the subjects' means,
     the mean variance within a subject); NaN with fewer than two subjects."""
-    if (per := _per_subject(shapes, subjects)) is None:
+    S = np.asarray(shapes, dtype=float)
+    subj = np.asarray(subjects)
+    names = sorted(set(subj.tolist()))
+    if len(names) < 2:
         return float("nan")
-    within, between = np.mean(per[0], axis=0), per[1].var(axis=0)
+    within = np.mean([S[subj == s].var(axis=0) for s in names], axis=0)
+    between = np.array([S[subj == s].mean(axis=0) for s in names]).var(axis=0)
     total = within + between
     ok = total > 0
     return float(np.mean(between[ok] / total[ok])) if ok.any() else float("nan")
