@@ -224,9 +224,9 @@ def _timed(fn) -> tuple[Any, float, str | None]:
 
 
 def _eos_pose(worker: _AflwWorker, landmarks, size):
-    eos, morph, mapper, edges, contour, model_contour = worker.eos
+    eos, morph, mapper, *contours = worker.eos
     _, rp, _, _ = eos.fitting.fit_shape_and_pose(morph, eos_landmarks(eos, landmarks), mapper, int(size[0]),
-                                                 int(size[1]), edges, contour, model_contour)
+                                                 int(size[1]), *contours)
     return aflw_rotation_from_camera(camera_rotation_from_opengl(np.asarray(rp.get_modelview())[:3, :3]))
 
 
@@ -318,14 +318,10 @@ def pose_metrics(recs: Sequence[PoseRecord]) -> dict:
     e = _errors(recs)
     out = _error_stats(e)
     out.pop("pitch_bias_deg")
-    out["pitch_bias_frontal_deg"] = stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]])
-    out["faces"] = len(recs)
-    out["no_pose"] = int(sum(not r.ok for r in recs))
-    out["errors"] = sorted({r.error for r in recs if r.error})[:5]
-    out["bins"] = {}
-    for k, (lo, hi) in enumerate(YAW_BINS):
-        last = k == len(YAW_BINS) - 1
-        sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | last)
+    out.update(pitch_bias_frontal_deg=stat(np.mean, e["pitch"][e["abs_yaw_gt"] < YAW_BINS[0][1]]), faces=len(recs),
+               no_pose=int(sum(not r.ok for r in recs)), errors=sorted({r.error for r in recs if r.error})[:5], bins={})
+    for k, (lo, hi) in enumerate(YAW_BINS):  # the last bin also takes |yaw| >= its end
+        sel = (e["abs_yaw_gt"] >= lo) & ((e["abs_yaw_gt"] < hi) | (k == len(YAW_BINS) - 1))
         out["bins"][_bin_key(lo, hi)] = _error_stats({a: v[sel] for a, v in e.items()})
     out["ms_per_face"] = stat(np.median, [r.ms for r in recs])
     out.update(_uncertainty_stats([r for r in recs if r.ok]))
@@ -387,7 +383,7 @@ def run_aflw(config: AflwConfig, model: CandideModel, progress=None,
     records = [r for recs in done for r in recs]
     info = {"faces": len(faces), "rows": data.rows, "skipped": [str(s) for s in data.skipped]}
     summary = summarise_aflw(records, config, baselines, info)
-    summary["photos"] = photo_poses(config.aflw / "images", model, _warn) if config.photos else None
+    summary["photos"] = photo_poses(config.aflw / "images", model, _warn, config.faces) if config.photos else None
     summary["warnings"] = warnings_
     summary["wall_time_s"] = time.perf_counter() - t0
     return {**provenance(model), **summary}, records
@@ -441,14 +437,17 @@ def _photo_truths(folder: Path, warn: Callable[[str], None]) -> dict[Path, tuple
     return truths
 
 
-def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) -> dict | None:
-    """The images of ``folder`` with a ``.mat`` pose through ``fit_image`` with dlib and MediaPipe: per
-    image and detector the angles and geodesic error, per detector the MAE and median; a detector not
-    installed or a bad ``.mat``: left out with one warning line; no image: None."""
-    truths = _photo_truths(folder, warn)
-    if not truths:
+def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None],
+                faces: int | None = None) -> dict | None:
+    """The images of ``folder`` with a ``.mat`` pose (the first ``faces`` by name, if given: ``images`` of
+    ``images_in_folder``) through ``fit_image`` with dlib and MediaPipe: per image and detector the angles
+    and geodesic error, per detector the MAE and median; a detector not installed or a bad ``.mat``: left
+    out with one warning line; no image: None."""
+    found = _photo_truths(folder, warn)
+    if not found:
         warn(f"photo path left out: {folder}: " + ("no .jpg with its .mat" if folder.is_dir() else "no such folder"))
         return None
+    truths = dict(list(found.items())[:faces])
     detectors = installed_detectors(("dlib", "mediapipe"), warn, "photo path: {} left out")
     rows = [_photo_row(p, truth, name, det, model, warn)
             for name, det in detectors.items() for p, truth in truths.items()]
@@ -459,4 +458,5 @@ def photo_poses(folder: Path, model: CandideModel, warn: Callable[[str], None]) 
         per[name] = {"images": sum(r["detector"] == name for r in rows), "posed": len(ok),
                      "mae_deg": stat(np.mean, [np.mean(np.abs(v)) for v in err.values()]) if ok else None,
                      "geodesic_median_deg": stat(np.median, [r["geodesic_deg"] for r in ok])}
-    return {"folder": str(folder), "images": len(truths), "detectors": per, "rows": rows}
+    return {"folder": str(folder), "images": len(truths), "images_in_folder": len(found), "detectors": per,
+            "rows": rows}

@@ -18,10 +18,10 @@ from candidefit.evaluation.report import (
     _pct,
     _plt,
     _save,
+    _section,
     _title,
     commit_run,
     faces_text,
-    markdown_table,
     table_csv,
 )
 
@@ -91,9 +91,11 @@ def uncertainty_table(summary: dict) -> tuple[list[str], list[list[str]]]:
 
 
 def photo_title(photos: dict) -> str:
-    """The photo path's heading: ``The photo path (DLT-S-λ): 9 images``."""
-    n = photos["images"]
-    return f"The photo path (DLT-S-λ): {n} image{'s' if n != 1 else ''}"
+    """The photo path's heading, what it ran: ``The photo path (DLT-S-λ): 3 of the 9 images, through dlib
+    and mediapipe`` (all of them: ``9 images``)."""
+    n, found = photos["images"], photos.get("images_in_folder", photos["images"])
+    count = f"{n} of the {found} images" if n < found else f"{n} image{'s' if n != 1 else ''}"
+    return f"The photo path (DLT-S-λ): {count}, through {' and '.join(photos['detectors']) or 'no detector'}"
 
 
 def photo_table(photos: dict) -> tuple[list[str], list[list[str]]]:
@@ -181,29 +183,26 @@ def _protocol_lines(summary: dict) -> list[str]:
 def aflw_markdown_report(summary: dict, plots: dict[str, str] | None = None, command: str | None = None) -> str:
     """The Markdown report of an AFLW run (``plots``: name -> relative PNG path)."""
     plots = plots or {}
-    parts = _title("AFLW2000-3D head pose", command) + [*_protocol_lines(summary), "", "## Headline", "",
-                                                         markdown_table(*before_table(summary)), ""]
-    for title, (h, rows) in aflw_tables(summary).items():
-        parts += [f"## {title}", "", markdown_table(h, rows), ""]
+    parts = _title("AFLW2000-3D head pose", command) + [*_protocol_lines(summary), ""]
+    parts += _section("Headline", before_table(summary))
+    for title, table in aflw_tables(summary).items():
+        parts += _section(title, table)
     parts += ["Columns: MAE the mean absolute error of AFLW's yaw, pitch and roll (degrees), `mean MAE` their "
               "mean; geodesic the angle of the rotation between estimate and truth (median, 95th percentile); "
               "`> 10°` the fraction of faces with any of the three angles off by more than 10°; pitch bias the "
               "mean signed pitch error (estimate − truth, AFLW's sign: > 0 chin up) of the faces with |yaw| < "
               "30°; `no pose` faces without a head pose (left out of the errors).", ""]
-    unc = uncertainty_table(summary)
-    if unc[1]:
-        parts += ["## Standard errors and `pose_unreliable`", "", markdown_table(*unc), "",
-                  "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
-                  "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
-                  "among the others.", ""]
+    if (unc := uncertainty_table(summary))[1]:
+        parts += _section("Standard errors and `pose_unreliable`", unc,
+                          "Coverage in candidefit's head angles (its frame, which the standard errors describe); "
+                          "warned: faces carrying `pose_unreliable`, among those with an angle off by > 10° and "
+                          "among the others.", "")
     parts += _images(plots, {"geodesic": "geodesic error per method", "yaw_bins": "MAE per |yaw| bin",
                              "pitch_error": "pitch error against yaw"})
-    photos = summary.get("photos")
-    if photos and photos["rows"]:
-        parts += [f"## {photo_title(photos)}", "",
-                  markdown_table(*photo_table(photos)), "",
-                  "; ".join(f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic "
-                            f"median {_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), ""]
+    if (photos := summary.get("photos")) and photos["rows"]:
+        parts += _section(photo_title(photos), photo_table(photos), "; ".join(
+            f"{d}: {v['posed']}/{v['images']} posed, mean MAE {_fmt(v['mae_deg'])}°, geodesic median "
+            f"{_fmt(v['geodesic_median_deg'])}°" for d, v in photos["detectors"].items()), "")
     return "\n".join(parts)
 
 
