@@ -1,4 +1,4 @@
-"""Shared pytest fixtures: the shipped CANDIDE-3 model and the shared data directory."""
+"""Shared pytest fixtures: the shipped CANDIDE-3 model, the shared data directory and batch in this process."""
 
 from __future__ import annotations
 
@@ -46,3 +46,32 @@ def fast_detector():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(detect, "DlibDetector", lambda *a, **k: det)
         yield det
+
+
+@pytest.fixture(scope="module")
+def dask_env():
+    """Skip without the batch extra (the core-only environment)."""
+    for module in ("distributed", "pyarrow", "pandas", "psutil"):
+        pytest.importorskip(module)
+
+
+@pytest.fixture
+def in_process(dask_env, monkeypatch):
+    """``batch`` with its units fitted in this process instead of on a cluster (the run's own
+    planning, checks, manifest and partition writing; only the Dask part replaced): the tests of
+    the dataset's rules need no cluster start-up. Returns the list of units fitted."""
+    import candidefit.batch.runner as runner
+    from candidefit.batch.work import run_unit
+    from candidefit.util.atomic import write_file
+
+    fitted: list = []
+
+    def run_units(job, todo, summary, done, total):
+        for u in todo:
+            write_file(job.out / u.key, run_unit(u, job.config, job.model))
+            fitted.append(u)
+            done += u.n_items
+        return done
+
+    monkeypatch.setattr(runner, "_run_units", run_units)
+    return fitted

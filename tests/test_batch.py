@@ -32,12 +32,6 @@ from candidefit.util.atomic import TMP_PREFIX
 TIMES = ("t_read_s", "t_detection_s", "t_landmarks_s", "t_fit_s", "t_pose_s")
 
 
-@pytest.fixture(scope="module")
-def dask_env():
-    """Skip without the batch extra (the core-only environment)."""
-    for module in ("distributed", "pyarrow", "pandas", "psutil"):
-        pytest.importorskip(module)
-
 
 @pytest.fixture(scope="module")
 def scheduler(dask_env):

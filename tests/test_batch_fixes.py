@@ -14,33 +14,6 @@ from candidefit.batch.units import LandmarkFile, PhotoChunk
 from candidefit.batch.work import BatchConfig, WorkerState
 
 
-@pytest.fixture(scope="module")
-def dask_env():
-    """Skip without the batch extra (the core-only environment)."""
-    for module in ("distributed", "pyarrow", "pandas", "psutil"):
-        pytest.importorskip(module)
-
-
-@pytest.fixture
-def in_process(dask_env, monkeypatch):
-    """``batch`` with its units fitted in this process instead of on a cluster (only the Dask part
-    replaced, as in test_batch_safety.py). Returns the list of units fitted."""
-    import candidefit.batch.runner as runner
-    from candidefit.batch.work import run_unit
-    from candidefit.util.atomic import write_file
-
-    fitted: list = []
-
-    def run_units(job, todo, summary, done, total):
-        for u in todo:
-            write_file(job.out / u.key, run_unit(u, job.config, job.model))
-            fitted.append(u)
-        return done
-
-    monkeypatch.setattr(runner, "_run_units", run_units)
-    return fitted
-
-
 def _warnings(err: str) -> list[str]:
     assert "Traceback" not in err, err
     return [line.removeprefix("candidefit: warning: ") for line in err.splitlines()

@@ -21,13 +21,6 @@ import pytest
 from candidefit.errors import InputError
 
 
-@pytest.fixture(scope="module")
-def dask_env():
-    """Skip without the batch extra (the core-only environment)."""
-    for module in ("distributed", "pyarrow", "pandas", "psutil"):
-        pytest.importorskip(module)
-
-
 def _main(capsys, *args: str) -> tuple[int, str]:
     """``candidefit batch ARGS`` in this process: the exit status and stderr."""
     from candidefit.cli.app import main
@@ -141,27 +134,6 @@ def test_check_scheduler_accepts_a_real_scheduler(dask_env):
 
 # ------------------------------------------------------------------ a dataset made without a cluster
 
-
-@pytest.fixture
-def in_process(dask_env, monkeypatch):
-    """``batch`` with its units fitted in this process instead of on a cluster (the run's own
-    planning, checks, manifest and partition writing; only the Dask part replaced): the tests of
-    the dataset's rules need no cluster start-up. Returns the list of units fitted."""
-    import candidefit.batch.runner as runner
-    from candidefit.batch.work import run_unit
-    from candidefit.util.atomic import write_file
-
-    fitted: list = []
-
-    def run_units(job, todo, summary, done, total):
-        for u in todo:
-            write_file(job.out / u.key, run_unit(u, job.config, job.model))
-            fitted.append(u)
-            done += u.n_items
-        return done
-
-    monkeypatch.setattr(runner, "_run_units", run_units)
-    return fitted
 
 
 PTS_ARGS = ("--image-size", "817", "1024", "--no-progress")
