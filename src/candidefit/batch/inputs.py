@@ -10,7 +10,7 @@ import stat
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from candidefit.batch.units import FailedInput, LandmarkFile, PhotoChunk, WorkUnit
+from candidefit.batch.units import FailedInput, LandmarkChunk, LandmarkFile, PhotoChunk, WorkUnit
 from candidefit.errors import InputError
 
 __all__ = ["record_inputs", "check_unchanged", "unit_files", "FULL_HASH_BYTES"]
@@ -28,6 +28,8 @@ def unit_files(unit: WorkUnit) -> tuple[str, ...]:
         return unit.files
     if isinstance(unit, LandmarkFile):
         return (unit.source,) if unit.image is None else (unit.source, unit.image)
+    if isinstance(unit, LandmarkChunk):
+        return (*unit.files, *(image for image in unit.images if image is not None))
     return (unit.source,)  # a table (its chunks, its skipped rows) or a video (its ranges)
 
 

@@ -14,8 +14,8 @@ import numpy as np
 
 from candidefit.errors import CandidefitError, InputError
 
-__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "VideoFile", "VideoRange", "FailedInput",
-           "SkippedRows", "FACE_COLUMNS", "error_message", "face_row", "face_rows"]
+__all__ = ["WorkUnit", "MuctChunk", "PhotoChunk", "LandmarkFile", "LandmarkChunk", "VideoFile", "VideoRange",
+           "FailedInput", "SkippedRows", "FACE_COLUMNS", "error_message", "face_row", "face_rows"]
 
 #: The columns of a row, before the shape and animation parameters (the model's short ids ``SU0`` …
 #: ``SU13``, ``AUV0``, ``FAP3`` …) and :data:`TAIL_COLUMNS`.
@@ -311,21 +311,57 @@ class LandmarkFile(WorkUnit):
     name: str = ""
 
     def rows(self, state, config) -> list[dict[str, Any]]:
-        from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
+        return _landmark_rows(self, state, config, (self.source, self.image, self.name), self.image)
 
-        try:
-            if self.image is None and self.image_size is None:
-                raise InputError("no photo of the same name beside the landmark file, and no image_size given",
-                                 self.source, param="image_size")
-            fit = fit_image(self.image, landmarks=self.source, scheme=self.scheme, model=state.model,
-                            options=config.options, image_size=self.image_size,
-                            search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
-            rows = _image_rows(self, state, 0, fit, self.image or self.source)
-            if config.overlays and fit.faces and self.image is not None:
-                _name_overlay(rows, state.write_overlay(fit, config, self, self.name))
-            return rows
-        except Exception as exc:  # noqa: BLE001 - recorded against this input
-            return [face_row(state.model, self._base(0, item=self.image), error=error_message(exc))]
+
+def _landmark_rows(unit: LandmarkFile | LandmarkChunk, state, config, member: tuple[str, str | None, str],
+                   error_item: str | None, k0: int = 0) -> list[dict[str, Any]]:
+    """The rows of one landmark file ``member`` (``(file, its photo or None, its overlay set's name)``)
+    fitted on the worker's held Fitters (``image_size``, ``scheme``: the unit's), rows from ``k0``;
+    a failure is one row with ``error_item`` as its item."""
+    from candidefit.photo.pipeline import FaceSearch, FrameStart, fit_image
+
+    file, image, name = member
+    try:
+        if image is None and unit.image_size is None:
+            raise InputError("no photo of the same name beside the landmark file, and no image_size given",
+                             file, param="image_size")
+        fit = fit_image(image, landmarks=file, scheme=unit.scheme, model=state.model,
+                        options=config.options, image_size=unit.image_size,
+                        search=FaceSearch(max_pixels=config.max_pixels), start=FrameStart(fitters=state.fitters))
+        rows = _image_rows(unit, state, k0, fit, image or file)
+        if config.overlays and fit.faces and image is not None:
+            _name_overlay(rows, state.write_overlay(fit, config, unit, name))
+        return rows
+    except Exception as exc:  # noqa: BLE001 - recorded against this file; a chunk's others go on
+        return [face_row(state.model, unit._base(k0, item=error_item), error=error_message(exc))]
+
+
+@dataclass(frozen=True)
+class LandmarkChunk(WorkUnit):
+    """Landmark files of a folder or of landmark-file arguments, each fitted as a :class:`LandmarkFile`
+    is (its own rows, its own error row): ``images`` their photos beside them (None: fitted with
+    ``image_size``), ``names`` their overlay sets' names (empty without a photo)."""
+
+    files: tuple[str, ...] = ()
+    images: tuple[str | None, ...] = ()
+    names: tuple[str, ...] = ()
+    image_size: tuple[int, int] | None = None
+    scheme: str = "ibug68"
+
+    @property
+    def n_items(self) -> int:
+        return len(self.files)
+
+    @property
+    def draws_overlays(self) -> bool:
+        return any(image is not None for image in self.images)
+
+    def rows(self, state, config) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        for member in zip(self.files, self.images, self.names, strict=True):
+            out += _landmark_rows(self, state, config, member, member[1] or member[0], len(out))
+        return out
 
 
 @dataclass(frozen=True)
