@@ -22,7 +22,7 @@ import pytest
 from candidefit import batch
 from candidefit.batch.dataset import MANIFEST, done_keys, load_manifest, remove_dataset, write_manifest
 from candidefit.batch.plan import input_slug, plan_units
-from candidefit.batch.units import FailedInput, LandmarkFile, MuctChunk, PhotoChunk, SkippedRows
+from candidefit.batch.units import FailedInput, LandmarkChunk, LandmarkFile, MuctChunk, PhotoChunk, SkippedRows
 from candidefit.batch.work import BatchConfig, WorkerState
 from candidefit.errors import InputError
 from candidefit.io.fileset import FileSet
@@ -252,10 +252,21 @@ def test_unreachable_scheduler_is_one_line(dask_env, muct_slice, model, tmp_path
 
 
 @pytest.mark.slow
+def _annotated(shared_dir: Path, folder: Path) -> Path:
+    """A copy of the shared annotated face (einstein.pts and its photo) in ``folder``, outside the
+    shared photos' folder (an input there is planned as the folder's); the .pts."""
+    import shutil
+
+    folder.mkdir()
+    shutil.copy(shared_dir / "images" / "einstein.jpg", folder)
+    return Path(shutil.copy(shared_dir / "images" / "einstein.pts", folder))
+
+
 def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp_path):
-    """The shared photos (a folder: 4 photos, one face each), an annotated face (.pts with its
-    photo), a 3-frame video every 2nd frame, a broken photo and a missing file: every face
-    fitted, the 2 bad inputs error rows; --retry-failed reruns only their 2 units."""
+    """The shared photos (a folder: 4 photos, one face each, 2 of them fitted from the .pts beside
+    them), an annotated face (.pts with its photo), a 3-frame video every 2nd frame, a broken photo
+    and a missing file: every face fitted, the 2 bad inputs error rows; --retry-failed reruns only
+    their 2 units."""
     cv2 = pytest.importorskip("cv2")
     pytest.importorskip("dlib")
     from candidefit.io.landmarks import read_landmarks
@@ -269,7 +280,8 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     w.release()
     broken = tmp_path / "broken.jpg"
     broken.write_bytes(b"not a jpeg")
-    inputs = [shared_dir / "images", shared_dir / "images" / "einstein.pts", video, broken, tmp_path / "missing.png"]
+    pts = _annotated(shared_dir, tmp_path / "annotated")
+    inputs = [shared_dir / "images", pts, video, broken, tmp_path / "missing.png"]
     out = tmp_path / "out"
     s = batch.run(inputs, out, BatchConfig(every=2, overlays=True), scheduler=scheduler, model=model,
                   hooks=batch.BatchHooks(warn=lambda _m: None))
@@ -278,12 +290,12 @@ def test_photos_landmarks_video_and_bad_inputs(scheduler, shared_dir, model, tmp
     assert overlays == ["biden_overlay.png", "einstein_overlay.png", "einstein_overlay.png", "image_0010_overlay.png",
                         "obama_overlay.png"]  # the folder's 4 and the annotated face's (its own input folder)
     assert (s.faces, s.failures) == (4 + 1 + 2, 2)
-    photos = df[df.source == str(shared_dir / "images")]
-    assert [Path(p).name for p in photos.item] == ["biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"]
-    assert (photos.face == 0).all() and photos.error.isna().all() and (photos.score > 0.05).all()
-    annotated = df[df.source == str(shared_dir / "images" / "einstein.pts")].iloc[0]
-    expected = fit_image(shared_dir / "images" / "einstein.jpg", landmarks=read_landmarks(
-        shared_dir / "images" / "einstein.pts"), model=model)
+    photos = df[df.source == str(shared_dir / "images")]  # the photos detected, then those with a .pts
+    assert [Path(p).name for p in photos.item] == ["biden.jpg", "obama.jpg", "einstein.jpg", "image_0010.png"]
+    assert (photos.face == 0).all() and photos.error.isna().all()
+    assert (photos.score.iloc[:2] > 0.05).all() and photos.n_detected.iloc[2:].isna().all()
+    annotated = df[df.source == str(pts)].iloc[0]
+    expected = fit_image(pts.with_suffix(".jpg"), landmarks=read_landmarks(pts), model=model)
     assert annotated["SU0"] == pytest.approx(expected.faces[0].result.parameters.s[0], abs=1e-12)
     frames = df[df.source == str(video)]
     assert frames.frame.tolist() == [0, 2] and (frames.face == 0).all()
@@ -372,23 +384,24 @@ def test_plan_of_every_kind_of_input(muct_slice, shared_dir, tmp_path):
     is planned once; partition names are stable and unique."""
     (tmp_path / "notes.txt").write_text("x")
     warned: list[str] = []
-    inputs = [muct_slice, shared_dir / "images", shared_dir / "images" / "einstein.pts", tmp_path / "gone.jpg",
-              tmp_path / "notes.txt", muct_slice]
+    pts = _annotated(shared_dir, tmp_path / "annotated")
+    inputs = [muct_slice, shared_dir / "images", pts, tmp_path / "gone.jpg", tmp_path / "notes.txt", muct_slice]
     units = plan_units(inputs, BatchConfig(chunk_size=25), warned.append)
     kinds = [type(u) for u in units]
-    assert kinds == [MuctChunk] * 4 + [SkippedRows] + [PhotoChunk] * 4 + [LandmarkFile, FailedInput, FailedInput]
+    assert kinds == [MuctChunk] * 4 + [SkippedRows] + [PhotoChunk] * 2 + [LandmarkChunk] * 2 + [
+        LandmarkFile, FailedInput, FailedInput]
     assert [u.n_items for u in units[:5]] == [25, 25, 25, 15, 2]
     assert [u.chunk for u in units[:5]] == [0, 1, 2, 3, 4]
     assert units[4].skipped[0][:2] == (47, "i999qa-fn")
-    # a folder of 4 photos: one a unit (spread over the workers)
-    assert [[Path(f).name for f in u.files] for u in units[5:9]] == [["biden.jpg"], ["einstein.jpg"],
-                                                                     ["image_0010.png"], ["obama.jpg"]]
-    assert units[9].image == str(shared_dir / "images" / "einstein.jpg")
+    # a folder of 4 photos: one a unit (spread over the workers); 2 with a .pts beside them fitted from it
+    assert [[Path(f).name for f in u.files] for u in units[5:9]] == [["biden.jpg"], ["obama.jpg"],
+                                                                     ["einstein.pts"], ["image_0010.pts"]]
+    assert units[7].images == (str(shared_dir / "images" / "einstein.jpg"),)
+    assert units[9].image == str(pts.with_suffix(".jpg"))
     assert units[10].message == f"{tmp_path / 'gone.jpg'}: no such file or folder"
     assert "not a photo, video, landmark file" in units[11].message
-    assert warned == [f"{shared_dir / 'images'}: skipped 3 files (not a photo or video by its extension, or "
-                      "candidefit's NAME_overlay.png): "
-                      "README.md, einstein.pts, image_0010.pts"]
+    assert warned == [f"{shared_dir / 'images'}: skipped 1 file (not a photo, video or landmark file by its "
+                      "extension, or candidefit's NAME_overlay.png): README.md"]
     assert units[10].planned_errors == (units[10].message,) and units[5].planned_errors == ()
     assert units[4].planned_errors[0].startswith(f"{muct_slice}:47: ")
     assert len({u.key for u in units}) == len(units)
@@ -664,13 +677,17 @@ def test_video_ranges_resume_and_an_old_whole_video_partition_is_kept(scheduler,
     assert batch.read(old).frame.tolist() == [0, 2, 4, 6, 8, 10]
 
 
-def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir):
+def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir, tmp_path):
     """A folder that an earlier run planned as one unit of 4 photos (its manifest's part-00000
     holds 4 items) is planned so again on resuming, so the partition on disk means the same
     photos; a folder the manifest does not know keeps today's plan (a photo a unit)."""
+    import shutil
+
     from candidefit.batch.plan import keep_photo_chunks
 
-    units = plan_units([shared_dir / "images"], BatchConfig(), lambda _m: None)
+    for name in ("biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"):  # without their .pts
+        shutil.copy(shared_dir / "images" / name, tmp_path)
+    units = plan_units([tmp_path], BatchConfig(), lambda _m: None)
     assert [u.n_items for u in units] == [1, 1, 1, 1]
     old = [{"key": units[0].input_key(0), "kind": "PhotoChunk", "items": 4}]
     kept = keep_photo_chunks(units, old)

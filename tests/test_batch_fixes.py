@@ -116,8 +116,8 @@ def test_the_plans_warnings_come_after_a_refusal_and_overlay_ones_only_for_units
     (folder / "notes.txt").write_text("mine")
     out = tmp_path / "out"
     args = (str(folder), "-o", str(out), "--overlays", "--no-progress")
-    skipped = f"{folder}: skipped 1 file (not a photo or video by its extension, or candidefit's NAME_overlay.png): " \
-              "notes.txt"
+    skipped = f"{folder}: skipped 1 file (not a photo, video or landmark file by its extension, or candidefit's " \
+              "NAME_overlay.png): notes.txt"
     renamed = f"{folder / 'x.png'}: overlay outputs named x-2 (an earlier input has the name x)"
     rc, _, err = _main(capsys, *args)
     assert rc == 0 and _warnings(err) == [skipped, renamed] and len(in_process) == 2, err
@@ -224,14 +224,15 @@ def test_an_edited_batch_manifest_is_refused_a_reformatted_or_old_one_trusted(in
 def test_an_input_given_more_than_once_is_fitted_once_with_one_warning(in_process, shared_dir, tmp_path, capsys,
                                                                       monkeypatch):
     """``batch a.pts ./a.pts b.pts a.pts``: one warning line naming ``a.pts`` and its 3 times, each file
-    fitted once (it was deduplicated silently); a missing file given twice is its one error line only."""
+    fitted once (it was deduplicated silently; the two files of ``.`` are one input, in 2 units); a missing
+    file given twice is its one error line only."""
     monkeypatch.chdir(tmp_path)
     for name in ("a.pts", "b.pts"):
         shutil.copy(shared_dir / "images" / "einstein.pts", name)
     rc, _, err = _main(capsys, "a.pts", "./a.pts", "b.pts", "a.pts", "-o", "out", "--image-size", "817", "1024",
                        "--no-progress")
     assert rc == 0 and _warnings(err) == ["a.pts: given 3 times; fitted once"], err
-    assert sorted(u.source for u in in_process) == ["a.pts", "b.pts"]
+    assert sorted(f for u in in_process for f in u.files) == ["a.pts", "b.pts"] and len(in_process) == 2
     rc, _, err = _main(capsys, "gone.pts", "gone.pts", "-o", "out2", "--no-progress")
     assert rc == 2 and _warnings(err) == [] and _errors(err) == ["gone.pts: no such file or folder"], err
     assert not Path("out2").exists()

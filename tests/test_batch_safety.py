@@ -876,8 +876,8 @@ def test_the_output_folder_inside_an_input_folder_is_not_an_input(shared_dir, tm
     warned: list[str] = []
     units = plan_units([folder], BatchConfig(out=str(folder)), warned.append)
     assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
-    assert warned == [f"{folder}: skipped 1 file (not a photo or video by its extension, or candidefit's "
-                      "NAME_overlay.png): notes.txt"]
+    assert warned == [f"{folder}: skipped 1 file (not a photo, video or landmark file by its "
+                      "extension, or candidefit's NAME_overlay.png): notes.txt"]
 
 
 def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_path, capsys):

@@ -41,7 +41,7 @@ def _ppm_folder(tmp_path) -> Path:
     folder = tmp_path / "photos"
     folder.mkdir()
     cv2.imwrite(str(folder / "face.ppm"), _image())
-    (folder / "face.pts").write_text("version: 1\n")
+    (folder / "face.mat").write_text("not landmarks")  # (AFLW's, beside its photos)
     (folder / "notes.txt").write_text("x")
     (folder / ".hidden").write_text("x")
     return folder
@@ -55,8 +55,8 @@ def test_batch_plans_a_ppm_photo_and_names_the_skipped_files_once(tmp_path):
     assert warned == []
     units = plan_units([folder], BatchConfig(), warned.append)
     assert [type(u) for u in units] == [PhotoChunk] and units[0].files == (str(folder / "face.ppm"),)
-    assert warned == [f"{folder}: skipped 2 files (not a photo or video by its extension, or candidefit's "
-                      "NAME_overlay.png): face.pts, notes.txt"]
+    assert warned == [f"{folder}: skipped 2 files (not a photo, video or landmark file by its "
+                      "extension, or candidefit's NAME_overlay.png): face.mat, notes.txt"]
 
 
 def test_batch_skips_candidefits_own_overlays_in_a_folder(tmp_path):
@@ -67,8 +67,8 @@ def test_batch_skips_candidefits_own_overlays_in_a_folder(tmp_path):
     warned: list[str] = []
     units = plan_units([folder], BatchConfig(), warned.append)
     assert [u.files for u in units] == [(str(folder / "face.ppm"),)]
-    assert warned == [f"{folder}: skipped 3 files (not a photo or video by its extension, or candidefit's "
-                      "NAME_overlay.png): face.pts, face_overlay.png, notes.txt"]
+    assert warned == [f"{folder}: skipped 3 files (not a photo, video or landmark file by its "
+                      "extension, or candidefit's NAME_overlay.png): face.mat, face_overlay.png, notes.txt"]
     assert folder_photos(folder, warned.append) == [folder / "face.ppm"]
 
 

@@ -86,7 +86,8 @@ def _folder_files(folder: Path, out: str) -> tuple[list[str], list[str], list[st
                 continue
             path = os.path.join(root, name)
             photo = is_image_name(name) and not is_output_image(name)
-            marks = _is_landmark_name(name) and f"{Path(name).stem}_overlay.png" not in files
+            marks = _is_landmark_name(name) and not (name.lower().endswith(".json")
+                                                     and f"{Path(name).stem}_overlay.png" in files)
             (photos if photo else videos if is_video_name(name) else landmarks if marks else others).append(path)
     return photos, videos, landmarks, [os.path.relpath(p, folder) for p in others]
 

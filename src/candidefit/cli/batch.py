@@ -93,8 +93,8 @@ def batch(
     check_image_size(image_size)
     m = load_model(model)
     check_scheme(scheme, m)
-    if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") for p in inputs):
-        ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one")
+    if scheme != SchemeOpt.default and not any(p.suffix.lower() in (".pts", ".json") or p.is_dir() for p in inputs):
+        ignored(["--scheme"], "it is the scheme of landmark files (.pts, .json), and no input is one or a folder")
     with ProgressBar("batch", "items", eta=True, enabled=progress and not json_out) as bar:
         detector = DetectorSpec(detection.detector_name, upsample=detection.upsample, cnn=detection.cnn)
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
