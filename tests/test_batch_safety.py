@@ -609,7 +609,7 @@ def test_a_scheme_no_input_uses_is_said_to_be_ignored(in_process, table, tmp_pat
     rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--scheme", "ibug49", "--no-progress")
     assert rc == 0 and [ln for ln in err.splitlines() if "warning" in ln] == [
         "candidefit: warning: --scheme is ignored: it is the scheme of landmark files (.pts, .json), and no input "
-        "is one"]
+        "is one or a folder"]
     rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--no-progress")
     assert rc == 2 and "other settings" in err  # the scheme is in the fingerprint all the same
 
