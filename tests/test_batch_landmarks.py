@@ -141,7 +141,7 @@ def test_a_folder_of_pts_is_accepted_by_the_cli_and_a_resume_fits_nothing_twice(
     rc, _, err = _main(capsys, str(tmp_path / "marks"), "-o", str(tmp_path / "o2"), "--no-progress")
     assert rc == 2 and not (tmp_path / "o2").exists()
     assert err.strip() == (f"candidefit: error: {tmp_path / 'marks'}: nothing to fit in the folder (or below it): "
-                           "its 40 landmark files have no photo of the same name beside them, and no image size "
+                           "its 40 landmark files have no photo of the same name beside it, and no image size "
                            "is given (--image-size)")
 
 
@@ -176,8 +176,8 @@ def test_a_folder_with_photos_and_landmark_files(shared_dir, tmp_path):
     (only / "x.pts").write_text("version: 1\n")
     (failed,) = plan_units([only], BatchConfig(), warned.append)
     assert isinstance(failed, FailedInput)
-    assert failed.message == (f"{only}: nothing to fit in the folder (or below it): its 1 landmark file have no "
-                              "photo of the same name beside them, and no image size is given (image_size)")
+    assert failed.message == (f"{only}: nothing to fit in the folder (or below it): its 1 landmark file has no "
+                              "photo of the same name beside it, and no image size is given (image_size)")
 
 
 def test_a_resume_keeps_the_earlier_chunks_and_single_file_units(shared_dir, tmp_path):

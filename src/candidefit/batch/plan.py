@@ -291,7 +291,8 @@ def _folder_units(source: str, config: BatchConfig, warn: Callable[[str], None],
     members = [m for m in members if m[1] is not None or config.image_size is not None]
     if not photos and not videos and not members:
         raise InputError(f"nothing to fit in the folder (or below it): its {counted(len(unsized), 'landmark file')} "
-                         "have no photo of the same name beside them, and no image size is given (image_size)"
+                         f"{'has' if len(unsized) == 1 else 'have'} no photo of the same name beside it, and no "
+                         "image size is given (image_size)"
                          if unsized else "no photo, video or landmark file in the folder (or below it)", source)
     for files, reason in ((others, "not a photo, video or landmark file by its extension, or candidefit's "
                            "NAME_overlay.png"), (unsized, "landmark files without a photo of the same name beside "
