@@ -581,7 +581,7 @@ def test_a_scheme_no_input_uses_is_said_to_be_ignored(in_process, table, tmp_pat
     rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--scheme", "ibug49", "--no-progress")
     assert rc == 0 and [ln for ln in err.splitlines() if "warning" in ln] == [
         "candidefit: warning: --scheme is ignored: it is the scheme of landmark files (.pts, .json), and no input "
-        "is one"]
+        "is one or a folder"]
     rc, err = _main(capsys, str(table[0]), "-o", str(tmp_path / "o"), "--no-progress")
     assert rc == 2 and "other settings" in err  # the scheme is in the fingerprint all the same
 
@@ -848,8 +848,8 @@ def test_the_output_folder_inside_an_input_folder_is_not_an_input(shared_dir, tm
     warned: list[str] = []
     units = plan_units([folder], BatchConfig(out=str(folder)), warned.append)
     assert [f for u in units for f in u.files] == [str(folder / "a.jpg")]
-    assert warned == [f"{folder}: skipped 1 file (not a photo or video by its extension, or candidefit's "
-                      "NAME_overlay.png): notes.txt"]
+    assert warned == [f"{folder}: skipped 1 file (not a photo, video or landmark file by its "
+                      "extension, or candidefit's NAME_overlay.png): notes.txt"]
 
 
 def test_read_keeps_a_tables_malformed_row_at_its_line(in_process, table, tmp_path, capsys):
