@@ -28,32 +28,6 @@ from candidefit.io.landmarks import read_landmarks, write_pts
 SIZE = (450, 450)
 
 
-@pytest.fixture(scope="module")
-def dask_env():
-    """Skip without the batch extra (the core-only environment)."""
-    for module in ("distributed", "pyarrow", "pandas", "psutil"):
-        pytest.importorskip(module)
-
-
-@pytest.fixture
-def in_process(dask_env, monkeypatch):
-    """``batch`` with its units fitted in this process (only the Dask part replaced, as in
-    test_batch_fixes.py); the units fitted."""
-    import candidefit.batch.runner as runner
-    from candidefit.batch.work import run_unit
-    from candidefit.util.atomic import write_file
-
-    fitted: list = []
-
-    def run_units(job, todo, summary, done, total):
-        for u in todo:
-            write_file(job.out / u.key, run_unit(u, job.config, job.model))
-            fitted.append(u)
-
-    monkeypatch.setattr(runner, "_run_units", run_units)
-    return fitted
-
-
 def _pts_folder(shared_dir: Path, folder: Path, n: int) -> list[Path]:
     """``n`` AFLW2000 faces' landmarks (images 450 x 450) as ``face000.pts`` ... in ``folder``."""
     folder.mkdir(parents=True)
