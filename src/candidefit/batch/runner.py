@@ -393,7 +393,7 @@ def _todo(job: _Job, units, retry_failed: bool) -> tuple[list, list[str]]:
 def _say_done_without_overlays(job: _Job, done: list) -> None:
     """With ``overlays``, one warning for the units already done that have no overlay folder (fitted
     without ``--overlays``: a resume draws none for them)."""
-    without = {u.input for u in done if u.draws_overlays and not (job.out / "_overlays" / u.input).is_dir()}
+    without = {u.input for u in done if u.draws_overlays and not (job.out / dataset.OVERLAYS / u.input).is_dir()}
     if job.config.overlays and without:
         have = "input already done has" if len(without) == 1 else "inputs already done have"
         job.warn(f"{len(without)} {have} no overlays (fitted without overlays; "

@@ -267,7 +267,7 @@ def semantics(faces: int | None = typer.Option(None, "--faces", help="Only the f
 def _print_aflw(summary: dict) -> None:
     """The AFLW tables on stdout."""
     from candidefit.evaluation.aflw_report import aflw_tables, photo_table, photo_title
-    from candidefit.evaluation.report import faces_text
+    from candidefit.util.words import counted
 
     con = console()
     for title, (headers, rows) in aflw_tables(summary).items():
@@ -277,13 +277,14 @@ def _print_aflw(summary: dict) -> None:
         con.print(table(photo_title(photos), *photo_table(photos)))
     if summary["skipped"]:
         con.print(f"[yellow]{summary['skipped']} rows skipped[/yellow] (see the warnings)")
-    con.print(f"{faces_text(summary['faces'])} × {len(summary['landmarks'])} landmark set(s) in "
+    con.print(f"{counted(summary['faces'], 'face')} × {len(summary['landmarks'])} landmark set(s) in "
               f"{summary['wall_time_s']:.1f} s with {summary['jobs']} job(s)")
 
 
 def _print_summary(s: dict) -> None:
     """The tables of an evaluation's summary, the fits failed and the time."""
-    from candidefit.evaluation.report import faces_text, main_table, muct_tables
+    from candidefit.evaluation.report import main_table, muct_tables
+    from candidefit.util.words import counted
 
     con = console()
     if s["data"] == "muct":
@@ -305,7 +306,7 @@ def _print_summary(s: dict) -> None:
                       f"{comp['mse_lower_on_faces']}/{comp['faces_compared']} faces (paper: 90.5%, 94.7%)")
     if s["failed"]:
         con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
-    faces = f" of {faces_text(s['faces'])}" if s["data"] == "muct" else ""
+    faces = f" of {counted(s['faces'], 'face')}" if s["data"] == "muct" else ""
     jobs = f" with {s['jobs']} job(s)" if s["data"] == "muct" else ""
     con.print(f"{s['fits']} fits{faces} in {s['wall_time_s']:.1f} s{jobs}")
 

@@ -21,9 +21,9 @@ from candidefit.evaluation.report import (
     _section,
     _title,
     commit_run,
-    faces_text,
     table_csv,
 )
+from candidefit.util.words import counted
 
 __all__ = ["aflw_tables", "photo_table", "photo_title", "uncertainty_table", "aflw_markdown_report",
            "plot_aflw_geodesic", "plot_aflw_bins", "plot_aflw_pitch", "write_aflw_report"]
@@ -52,7 +52,7 @@ def aflw_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     out = {}
     for s, block in summary["sets"].items():
         faces = [m["bins"][b]["faces"] for m in list(_entries(block).values())[:1] for b in bins]
-        title = (f"AFLW2000-3D, landmarks {s}: {faces_text(summary['faces'])}"
+        title = (f"AFLW2000-3D, landmarks {s}: {counted(summary['faces'], 'face')}"
                  + (f" (|yaw| bins {', '.join(f'{b}: {n}' for b, n in zip(bins, faces, strict=True))})" if faces
                     else ""))
         out[title] = (headers, [_row(name, m, bins) for name, m in _entries(block).items()])
@@ -94,7 +94,7 @@ def photo_title(photos: dict) -> str:
     """The photo path's heading, what it ran: ``The photo path (DLT-S-λ): 3 of the 9 images, through dlib
     and mediapipe`` (all of them: ``9 images``)."""
     n, found = photos["images"], photos.get("images_in_folder", photos["images"])
-    count = f"{n} of the {found} images" if n < found else f"{n} image{'s' if n != 1 else ''}"
+    count = f"{n} of the {found} images" if n < found else counted(n, "image")
     return f"The photo path (DLT-S-λ): {count}, through {' and '.join(photos['detectors']) or 'no detector'}"
 
 
@@ -165,7 +165,8 @@ def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
 def _protocol_lines(summary: dict) -> list[str]:
     lines = [f"- data `{summary['aflw']}`: rows {', '.join(f'{k} {v}' for k, v in summary['rows'].items())}; "
              f"{summary['skipped']} skipped",
-             f"- {faces_text(summary['faces'])}: `in_eval_range_99 == 1`, without the `fit_all3` rows; landmark sets "
+             f"- {counted(summary['faces'], 'face')}: `in_eval_range_99 == 1`, without the `fit_all3` rows; "
+             "landmark sets "
              + ", ".join(f"`{s}`" for s in summary["landmarks"]),
              "- every variant (`FitResult.pose`, image size 450 × 450) and the baselines on the same "
              "landmarks in the same run: eos `fit_shape_and_pose` (Surrey Face Model with its 6 expression "

@@ -20,25 +20,17 @@ from candidefit.io.fileset import FileSet, listed_files
 from candidefit.util.atomic import atomic_path, cannot_write
 from candidefit.util.jsonable import to_jsonable
 from candidefit.util.paths import shown_path
+from candidefit.util.words import counted
 
 __all__ = ["SWEEPS", "main_table", "markdown_table", "sweep_tables", "markdown_report", "plot_boxplots",
            "plot_sweep", "plot_per_face", "records_csv", "write_report", "muct_tables",
            "muct_markdown_report", "plot_muct_distributions", "plot_muct_cameras", "plot_muct_consistency",
-           "table_csv", "commit_run", "check_run_folder", "faces_text", "TARGET_NAMES"]
+           "table_csv", "commit_run", "check_run_folder", "TARGET_NAMES"]
 
 
 #: The sweeps by name: the key of their values, the report's title, a log axis, the subset-count panel.
 SWEEPS = {"lambda_t": ("lambda_t", "λ_t sweep", True, False), "lambda_c": ("lambda_c", "λ_c sweep", False, True),
           "noise": ("noise_px", "Noise sweep", False, False)}
-
-
-def faces_text(n: int, kind: str = "") -> str:
-    """``n`` (``kind``) faces in words.
-
-    >>> faces_text(1, "frontal"), faces_text(104)
-    ('1 frontal face', '104 faces')
-    """
-    return f"{n} {kind + ' ' if kind else ''}face{'' if n == 1 else 's'}"
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -448,18 +440,18 @@ def muct_tables(summary: dict) -> dict[str, tuple[list[str], list[list[str]]]]:
     est = pp["estimable"]
     rows.append(["(estimable, muct68)", "", "", "", "", "", f"{est['animation_units']} (paper 38)",
                  f"{est['shape_units']} (paper 12)", ""])
-    out[f"paper protocol: {faces_text(pp['faces'], 'frontal')} (paper: 104)"] = (
+    out[f"paper protocol: {counted(pp['faces'], 'frontal face')} (paper: 104)"] = (
         ["variant", "MSE px²", "paper", "mean e_flip", "paper", "faces folded", "AU", "SU", "failed"], rows)
     keys = ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_p90", "e_flip_trial_fraction",
             "identity_icc", "identity_within_over_between", "rig_yaw_sd_deg", "rig_pitch_sd_deg",
             "mirror_yaw_deg_median", "time_ms_median")
-    out[f"all {faces_text(summary['faces'])} ({summary['subset']})"] = (
+    out[f"all {counted(summary['faces'], 'face')} ({summary['subset']})"] = (
         ["variant", "MSE mean", "median", "p90", "e_flip mean", "p90", "folded", "ICC", "σw/σb",
          "rig yaw SD°", "rig pitch SD°", "mirror Δyaw° median", "ms/fit", "failed"],
         [[v, *_cells(s, keys), _failed(s)] for v, s in summary["variants"].items()])
     fr = summary["frontal"]
     if fr["faces"] and fr["faces"] != summary["faces"]:
-        out[f"frontal: {faces_text(fr['faces'])} (camera a, not mirrored)"] = (
+        out[f"frontal: {counted(fr['faces'], 'face')} (camera a, not mirrored)"] = (
             ["variant", "MSE mean", "median", "p90", "e_flip mean", "folded", "failed"],
             [[v, *_cells(s, ("mse_px2", "mse_px2_median", "mse_px2_p90", "e_flip_mean", "e_flip_trial_fraction")),
               _failed(s)] for v, s in fr["variants"].items()])
@@ -579,7 +571,7 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
     pp = summary["paper_protocol"]
     parts = _title("MUCT faces", command) + [
               f"- file `{summary['muct']}`: {summary['rows']} rows, {summary['skipped']} skipped, "
-              f"{faces_text(summary['faces'])} run (subset `{summary['subset']}`)",
+              f"{counted(summary['faces'], 'face')} run (subset `{summary['subset']}`)",
               "- scheme `muct68` (docs/landmarks.md); each face fitted with the pairs of its available "
               "points only (a point at 0,0 is left out); images 480 × 640; contour `dynamic`",
               f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",

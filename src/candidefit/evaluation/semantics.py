@@ -17,13 +17,14 @@ from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
 from candidefit.evaluation.protocol import provenance
-from candidefit.evaluation.report import commit_run, faces_text, markdown_table
+from candidefit.evaluation.report import commit_run, markdown_table
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.result import FitResult
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.ties import unit_ties
 from candidefit.model.candide import CandideModel
+from candidefit.util.words import counted
 
 __all__ = ["UNIT_CORRELATES", "NO_CORRELATE", "CLIPS", "face_points", "correlates", "missing_correlates",
            "spearman", "muct_semantics", "video_semantics", "blink_response", "run_semantics",
@@ -490,7 +491,7 @@ def semantics_table(summary: dict) -> str:
     return "\n\n".join([
         markdown_table(["unit", "correlate", "sign", *sets, "MUCT, paper's fit"], units),
         markdown_table(["clip / detector", "blink frames", "raised", "%", "lags (frames)"], blinks),
-        f"MUCT ({faces_text(m['faces'])}, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
+        f"MUCT ({counted(m['faces'], 'face')}, {m['subjects']} subjects): mean MSE {paper['mean_mse_px2']:.3f} px² "
         f"(paper's fit) → {rep['mean_mse_px2']:.3f} (reported), fold-free {paper['fold_free_pct']:.2f}% → "
         f"{rep['fold_free_pct']:.2f}%",
         markdown_table(["scheme", "named unit", "tied units (column correlation)"], ties),
