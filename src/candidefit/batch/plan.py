@@ -214,11 +214,10 @@ def _landmark_files_alone(chunks: list, alone: set) -> tuple[list[WorkUnit], lis
     singles: list[WorkUnit] = []
     kept = []
     for u in chunks:
-        keep = [k for k, f in enumerate(u.files) if f"input={input_slug(f)}/part-00000.parquet" not in alone]
-        for k in sorted(set(range(len(u.files))) - set(keep)):
-            f = u.files[k]
-            singles.append(LandmarkFile(input_slug(f), f, 0, image=u.images[k], image_size=u.image_size,
-                                        scheme=u.scheme, name=_overlay_names([f], None)[0]))
+        own = [LandmarkFile(input_slug(f), f, 0, image=image, image_size=u.image_size, scheme=u.scheme)
+               for f, image in zip(u.files, u.images, strict=True)]  # each file as a unit of its own
+        keep = [k for k, one in enumerate(own) if one.key not in alone]
+        singles += [replace(one, name=_overlay_names([one.source], None)[0]) for one in own if one.key in alone]
         if keep:
             kept.append(replace(u, files=tuple(u.files[k] for k in keep), images=tuple(u.images[k] for k in keep),
                                 names=tuple(u.names[k] for k in keep)))
