@@ -677,19 +677,19 @@ def test_resume_keeps_the_photo_chunks_of_an_earlier_plan(shared_dir, tmp_path):
     photos; a folder the manifest does not know keeps today's plan (a photo a unit)."""
     import shutil
 
-    from candidefit.batch.plan import keep_photo_chunks
+    from candidefit.batch.plan import keep_file_chunks
 
     for name in ("biden.jpg", "einstein.jpg", "image_0010.png", "obama.jpg"):  # without their .pts
         shutil.copy(shared_dir / "images" / name, tmp_path)
     units = plan_units([tmp_path], BatchConfig(), lambda _m: None)
     assert [u.n_items for u in units] == [1, 1, 1, 1]
     old = [{"key": units[0].input_key(0), "kind": "PhotoChunk", "items": 4}]
-    kept = keep_photo_chunks(units, old)
+    kept = keep_file_chunks(units, old)
     assert len(kept) == 1 and kept[0].key == units[0].key
     assert kept[0].files == tuple(f for u in units for f in u.files)
     old3 = [{"key": units[0].input_key(0), "kind": "PhotoChunk", "items": 3}]
-    assert [u.n_items for u in keep_photo_chunks(units, old3)] == [3, 1]
-    assert keep_photo_chunks(units, [{"key": "input=other/part-00000.parquet", "kind": "PhotoChunk",
+    assert [u.n_items for u in keep_file_chunks(units, old3)] == [3, 1]
+    assert keep_file_chunks(units, [{"key": "input=other/part-00000.parquet", "kind": "PhotoChunk",
                                       "items": 8}]) == units
 
 

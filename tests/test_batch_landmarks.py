@@ -17,7 +17,7 @@ from candidefit.batch.plan import (
     LANDMARKS_PER_CHUNK,
     _per_unit,
     input_slug,
-    keep_photo_chunks,
+    keep_file_chunks,
     landmarks_slug,
     plan_units,
 )
@@ -161,13 +161,13 @@ def test_a_resume_keeps_the_earlier_chunks_and_single_file_units(shared_dir, tmp
     files = [str(f) for f in _pts_folder(shared_dir, tmp_path / "marks", 40)]
     units = plan_units(files, BatchConfig(image_size=SIZE), lambda _m: None)
     slug = landmarks_slug(str(tmp_path / "marks"))
-    three = keep_photo_chunks(units, [{"key": f"input={slug}/part-00000.parquet", "kind": "LandmarkChunk",
+    three = keep_file_chunks(units, [{"key": f"input={slug}/part-00000.parquet", "kind": "LandmarkChunk",
                                        "items": 3}])
     assert [u.n_items for u in three] == [3] * 13 + [1] and [u.chunk for u in three] == list(range(14))
     assert [f for u in three for f in u.files] == files
     alone = [{"key": f"input={input_slug(f)}/part-00000.parquet", "kind": "LandmarkFile", "items": 1}
              for f in files[:2]]
-    kept = keep_photo_chunks(units, alone)
+    kept = keep_file_chunks(units, alone)
     singles = [u for u in kept if isinstance(u, LandmarkFile)]
     assert [u.source for u in singles] == files[:2] and [u.key for u in singles] == [e["key"] for e in alone]
     chunked = [f for u in kept if isinstance(u, LandmarkChunk) for f in u.files]

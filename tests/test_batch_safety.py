@@ -932,7 +932,7 @@ def test_photos_of_one_stem_in_a_folder_get_distinct_overlay_names(tmp_path):
     overlay sets ``img001``, ``img001-2``, ``x``, ``x-2`` as ``fit`` names them, each renaming one warning
     line; the names follow their photos when a resume keeps the earlier chunking (one set replaced the
     other, a different one on each run)."""
-    from candidefit.batch.plan import keep_photo_chunks, plan_units
+    from candidefit.batch.plan import keep_file_chunks, plan_units
     from candidefit.batch.units import PhotoChunk
     from candidefit.batch.work import BatchConfig
 
@@ -949,6 +949,6 @@ def test_photos_of_one_stem_in_a_folder_get_distinct_overlay_names(tmp_path):
         f"{folder / 'cam2/img001.jpg'}: overlay outputs named img001-2 (an earlier input has the name img001)",
         f"{folder / 'x.png'}: overlay outputs named x-2 (an earlier input has the name x)"]
     assert plan_units([folder], BatchConfig(out=str(tmp_path / "o")), warned.append) and len(warned) == 2
-    kept = keep_photo_chunks(units, [{"kind": PhotoChunk.__name__, "key": units[0].input_key(0), "items": 3}])
+    kept = keep_file_chunks(units, [{"kind": PhotoChunk.__name__, "key": units[0].input_key(0), "items": 3}])
     assert [len(u.files) for u in kept] == [3, 1]
     assert {f: n for u in kept for f, n in zip(u.files, u.names, strict=True)} == named

@@ -32,7 +32,7 @@ from candidefit.util.files import check_regular_file, unique_inputs
 from candidefit.util.words import counted
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "LANDMARK_SUFFIXES", "input_slug", "plan_units", "PHOTOS_PER_CHUNK",
-           "LANDMARKS_PER_CHUNK", "landmarks_slug", "keep_whole_videos", "keep_photo_chunks", "folder_inputs"]
+           "LANDMARKS_PER_CHUNK", "landmarks_slug", "keep_whole_videos", "keep_file_chunks", "folder_inputs"]
 
 LANDMARK_SUFFIXES = (".pts", ".json")
 #: Photos per unit of a folder (a photo takes about 0.3-1 s to detect: chunks of this many keep
@@ -176,7 +176,7 @@ def keep_whole_videos(units: list[WorkUnit], previous_units: Iterable[dict]) -> 
     return out
 
 
-def keep_photo_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
+def keep_file_chunks(units: list[WorkUnit], previous_units: Iterable[dict]) -> list[WorkUnit]:
     """``units`` with each input's photos and landmark files chunked as ``previous_units`` did, a
     landmark file planned as a :class:`LandmarkFile` of its own planned so again (no face fitted twice)."""
     previous = list(previous_units)

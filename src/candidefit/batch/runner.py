@@ -16,7 +16,7 @@ from typing import Any
 
 from candidefit.batch import dataset
 from candidefit.batch.inputs import check_unchanged, record_inputs, unit_files
-from candidefit.batch.plan import folder_inputs, keep_photo_chunks, keep_whole_videos, plan_units
+from candidefit.batch.plan import folder_inputs, keep_file_chunks, keep_whole_videos, plan_units
 from candidefit.batch.scheduler import check_scheduler, scheduler_error
 from candidefit.batch.units import FailedInput, MuctChunk, error_message
 from candidefit.batch.work import PLUGIN_NAME, BatchConfig, WorkerState, partition_warnings, run_unit
@@ -350,7 +350,7 @@ def _run_dataset(job: _Job, units, notes: _Notes, folders: list[str], flags: tup
     _check_fingerprint(out, previous, fingerprint, settings)
     records = record_inputs(units, previous.get("inputs") if previous is not None else None, folders)
     if previous is not None:
-        units = keep_photo_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
+        units = keep_file_chunks(keep_whole_videos(units, previous.get("units", [])), previous.get("units", []))
         retried = _retried(units, previous["units"], out)
         check_unchanged(previous.get("inputs"), records, retried, retry_failed)  # no stale rows beside new ones
     dataset.remove_stale(out)
