@@ -7,7 +7,9 @@ Fits DLT-S-lambda (the default) to the protocol faces of both sets, splits each 
 error into its terms (the normal equations ``σ_NE``, the depth derivative ``∂θ/∂k``; see
 :func:`candidefit.geometry.head_pose.head_pose`), prints the coverage of today's constants,
 the residuals that set ``σ_NE`` per set (their size and roughness), and the constants ``(factor,
-floor, depth SD)`` of a grid whose worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest.
+floor, depth SD)`` of a grid whose worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest;
+then the same with a jackknife term added (the read-off repeated without each of the eight
+non-contour feature groups, :data:`GROUPS`): ``(factor, jackknife factor, floor, depth SD)``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import itertools
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from candidefit.evaluation.aflw import _head_angles_of
 from candidefit.evaluation.aflw_data import (
@@ -37,6 +40,10 @@ BAND = (90.0, 98.0)
 #: neighbours' residual difference measures how rough (point by point independent) a residual is.
 CHAINS = [range(0, 17), range(17, 22), range(22, 27), range(27, 31), range(31, 36), [*range(36, 42), 36],
           [*range(42, 48), 42], [*range(48, 60), 48], [*range(60, 68), 60]]
+#: The non-contour iBUG-68 feature groups the jackknife leaves out one at a time: the brows, the
+#: nose bridge and base, the eyes, the outer and inner lips.
+GROUPS = [range(17, 22), range(22, 27), range(27, 31), range(31, 36), range(36, 42), range(42, 48),
+          range(48, 60), range(60, 68)]
 
 
 def roughness(residual: np.ndarray, points) -> float:
@@ -48,9 +55,17 @@ def roughness(residual: np.ndarray, points) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
 
 
-def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, float, float]]:
+def jackknife(X: np.ndarray, x: np.ndarray, points: np.ndarray, f: float, pp) -> np.ndarray:
+    """The jackknife standard error (degrees) of the read-off's angles over :data:`GROUPS`."""
+    angles = np.array([head_pose(X[m], x[m], f, pp, frame=R_HEAD).angles
+                       for g in GROUPS if (m := ~np.isin(points, list(g))).sum() >= 4])
+    n = len(angles)
+    return np.sqrt((n - 1) / n * np.sum((angles - angles.mean(axis=0)) ** 2, axis=0))
+
+
+def face_terms(fitters: Fitters, face) -> list[tuple]:
     """Per landmark set: ``(set, |error|°, σ_NE°, |∂θ/∂k|°, fit RMSE px, read-off RMSE px, the fit
-    residual's :func:`roughness` px)``."""
+    residual's :func:`roughness` px, the :func:`jackknife` SE°)``."""
     out = []
     w, h = face.image_size
     f, pp = float(max(w, h)), ((w - 1) / 2.0, (h - 1) / 2.0)  # what the fit's head pose uses
@@ -59,7 +74,7 @@ def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray
         res = fitters.fit_landmarks(lm, "ibug68", image_size=face.image_size, method="DLT-S-lambda")
         X, x = res.mesh.rigid_points, res.mesh.landmarks
         keep = np.all(np.isfinite(X), axis=1)
-        X, x = X[keep], x[keep]
+        X, x, points = X[keep], x[keep], np.asarray(fitters.get().scheme.point_indices)[keep]
         ne = head_pose(X, x, f, pp, frame=R_HEAD).standard_errors
         dk = head_pose(X, x, f, pp, frame=R_HEAD, se_factor=0.0, depth_sd=1.0).standard_errors
         pose = head_pose(X, x, f, pp)
@@ -69,13 +84,15 @@ def face_terms(fitters: Fitters, face) -> list[tuple[str, np.ndarray, np.ndarray
         rig = float(np.sqrt(np.mean(np.sum((x - fitted) ** 2, axis=1))))
         err = angle_error_deg(_head_angles_of(*aflw_angles(aflw_pose_of_result(res))), truth)
         rough = roughness(res.mesh.landmarks - res.mesh.projected_landmarks, fitters.get().scheme.point_indices)
-        out.append((name, np.abs(err), ne, dk, res.diagnostics.reprojection_rmse_px, rig, rough))
+        out.append((name, np.abs(err), ne, dk, res.diagnostics.reprojection_rmse_px, rig, rough,
+                    jackknife(X, x, points, f, pp)))
     return out
 
 
-def coverage(err, ne, dk, factor, floor, depth) -> np.ndarray:
-    """Per angle, % of faces with ``|error| ≤ 1.96 SE`` for ``SE² = (factor·σ_NE)² + floor² + (depth·∂θ/∂k)²``."""
-    se = np.sqrt((factor * ne) ** 2 + floor**2 + (depth * dk) ** 2)
+def coverage(err, ne, dk, jk, factor, floor, depth, jk_factor=0.0) -> np.ndarray:
+    """Per angle, % of faces with ``|error| ≤ 1.96 SE`` for
+    ``SE² = (factor·σ_NE)² + floor² + (depth·∂θ/∂k)² + (jk_factor·jackknife)²``."""
+    se = np.sqrt((factor * ne) ** 2 + floor**2 + (depth * dk) ** 2 + (jk_factor * jk) ** 2)
     return 100.0 * np.mean(err <= 1.96 * se, axis=0)
 
 
@@ -90,22 +107,36 @@ def main() -> None:
     sets = {}
     for name in ("pt3d68", "reannotated"):
         rs = [r for r in rows if r[0] == name]
-        sets[name] = tuple(np.array([r[i] for r in rs]) for i in range(1, 7))
-        err, ne, dk, fit, rig, rough = sets[name]
+        sets[name] = tuple(np.array([r[i] for r in rs]) for i in range(1, 8))
+        err, ne, dk, fit, rig, rough, jk = sets[name]
         print(f"{name}: {len(rs)} faces; median |error| {np.median(err, 0).round(2)}°, "
               f"σ_NE {np.median(ne, 0).round(2)}°; "
               f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px, "
-              f"roughness of the fit's residual {np.median(rough):.2f} px")
+              f"roughness of the fit's residual {np.median(rough):.2f} px, jackknife SE {np.median(jk, 0).round(2)}°")
+        print(f"  Spearman ρ of |error| with σ_NE {_spearman(err, ne)}, with the jackknife SE {_spearman(err, jk)}")
         print(f"  coverage now (×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth {DEPTH_SD}): "
-              f"{coverage(err, ne, dk, SE_INFLATION, SE_FLOOR_DEG, DEPTH_SD).round(1)} %")
+              f"{coverage(err, ne, dk, jk, SE_INFLATION, SE_FLOOR_DEG, DEPTH_SD).round(1)} %")
     grid = itertools.product(np.arange(0.5, 3.01, 0.1), np.arange(0.0, 3.01, 0.25), np.arange(0.0, 0.301, 0.025))
+    _best(sets, [(*c, 0.0) for c in grid], "")
+    grid = itertools.product(np.arange(0.0, 3.01, 0.25), np.arange(0.0, 3.01, 0.5), np.arange(0.0, 0.301, 0.05),
+                             np.arange(0.0, 4.01, 0.25))
+    _best(sets, list(grid), " with the jackknife")
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> list[float]:
+    return [round(float(spearmanr(a[:, i], b[:, i])[0]), 2) for i in range(3)]
+
+
+def _best(sets: dict, grid: list, what: str) -> None:
+    """Print the grid point whose worst miss of :data:`BAND` over the six coverages is smallest."""
     scored = []
     for c in grid:
-        cov = np.concatenate([coverage(*sets[n][:3], *c) for n in sets])
+        cov = np.concatenate([coverage(*sets[n][:3], sets[n][6], *c) for n in sets])
         scored.append((max(float(np.max(cov - BAND[1])), float(np.max(BAND[0] - cov))), c, cov))
-    miss, (factor, floor, depth), cov = min(scored, key=lambda t: t[0])
-    print(f"best grid point: ×{factor:.1f}, floor {floor:.2f}°, depth {depth:.3f}: coverage pt3d68 "
-          f"{cov[:3].round(1)}, re-annotated {cov[3:].round(1)} %; worst miss of {BAND} {miss:.1f} points")
+    miss, (factor, floor, depth, jk), cov = min(scored, key=lambda t: t[0])
+    print(f"best grid point{what}: ×{factor:.2f}, floor {floor:.2f}°, depth {depth:.3f}, jackknife ×{jk:.2f}: "
+          f"coverage pt3d68 {cov[:3].round(1)}, re-annotated {cov[3:].round(1)} %; "
+          f"worst miss of {BAND} {miss:.1f} points")
 
 
 if __name__ == "__main__":
