@@ -17,9 +17,15 @@ import numpy as np
 from candidefit.errors import whole_number
 from candidefit.evaluation.consistency import mirror_unit_pairs, unmirrored_shapes
 from candidefit.evaluation.muct_data import paper_protocol_faces, read_muct
-from candidefit.evaluation.protocol import provenance, vertex_mse
+from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.report import _plt, _save, commit_run, markdown_table
-from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds, max_displacement
+from candidefit.evaluation.synthetic import (
+    SyntheticConfig,
+    SyntheticGenerator,
+    face_seeds,
+    max_displacement,
+    vertex_mse,
+)
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import Experiment
 from candidefit.fit.schemes import get_scheme, muct68

@@ -21,20 +21,13 @@ from candidefit.errors import InputError, whole_number
 from candidefit.evaluation.datafile import fewer_faces
 from candidefit.evaluation.identity import muct_identity
 from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
-from candidefit.evaluation.synthetic import (
-    SyntheticConfig,
-    SyntheticGenerator,
-    face_seeds,
-    max_displacement,
-    noise_floor,
-)
+from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds
 from candidefit.fit.fitter import Fitters
 from candidefit.fit.fitting import fit_landmarks
 from candidefit.fit.options import Experiment, FitOptions, get_method
 from candidefit.fit.schemes import LandmarkScheme, get_scheme
 from candidefit.fit.setup import prepare
 from candidefit.fit.subsets import LAMBDA_C_DEFAULT, check_lambda_c
-from candidefit.geometry.alignment import similarity_align
 from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
@@ -211,12 +204,25 @@ def _sweep_points(config: EvaluationConfig):
 
 @dataclass(frozen=True, eq=False)
 class RealFace:
-    """A real photograph's feature points: ``landmarks`` (n_points, 2) in scheme order."""
+    """A real photograph's feature points: ``landmarks`` (n_points, 2) in scheme order (the members
+    :func:`evaluate_face` asks of a face, as :class:`~candidefit.evaluation.synthetic.SyntheticFace`)."""
 
     name: str
     landmarks: np.ndarray
     image_size: tuple[int, int] | None
     group: str = "annotated"
+
+    def landmarks_at(self, noise_px: float) -> np.ndarray:
+        """The face's own points (a sweep's noise is added to synthetic faces only)."""
+        return self.landmarks
+
+    def fit_keywords(self) -> dict[str, Any]:
+        """No fit option of its own: the defaults, as a user fits a photo."""
+        return {}
+
+    def truth_metrics(self, res, model: CandideModel, scheme: LandmarkScheme, landmarks: np.ndarray) -> dict:
+        """None: a real face has no ground truth."""
+        return {}
 
 
 @dataclass(frozen=True)
@@ -273,48 +279,23 @@ def _params_of(res) -> dict:
     return {"yaw": yaw, "pitch": pitch, "roll": roll, "shape": tuple(shape.tolist()), "animation": tuple(anim.tolist())}
 
 
-def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
-    """Mean squared 3D distance of the vertices ``v_hat`` to ``v_true`` (both (N, 3)) after the
-    least-squares similarity alignment of ``v_hat`` to ``v_true`` (model units²)."""
-    aligned = similarity_align(v_hat, v_true)
-    return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
-
-
-def _truth_metrics(res, face, model: CandideModel, scheme: LandmarkScheme, landmarks: np.ndarray) -> dict:
-    """A fit of a synthetic face against its ground truth: vertex MSE (and the mean face's), the
-    parameter errors as vertex displacement, the noise floor of ``landmarks``."""
-    used = model.used_vertices
-    d_s, d_a = max_displacement(model.S, model.n_vertices), max_displacement(model.A, model.n_vertices)
-    return {"vertex_mse": vertex_mse(res.mesh.v_hat[used], face.v_true[used]),
-            "shape_param_rmse": float(np.sqrt(np.mean(((res.parameters.s - face.shape) * d_s) ** 2))),
-            "animation_param_rmse": float(np.sqrt(np.mean(((res.parameters.a - face.animation) * d_a) ** 2))),
-            "noise_floor": noise_floor(face, scheme, landmarks),
-            "neutral_vertex_mse": vertex_mse(model.vertices[used], face.v_true[used])}
-
-
 def evaluate_face(face, configs: Sequence[FitConfig], model: CandideModel, scheme: LandmarkScheme,
                   index: int, fit: Callable = fit_landmarks, with_params: bool = False) -> list[FitRecord]:
     """Every configuration's record of one face (a fit that raises: a failed record with its message);
     ``with_params``: with the head pose and the parameters (MUCT)."""
-    synthetic = not isinstance(face, RealFace)
-    name = f"synthetic-{index:04d}" if synthetic else face.name
-    group = "synthetic" if synthetic else face.group
     out = []
     for c in configs:
-        base: dict[str, Any] = dict(face=index, face_name=name, group=group, variant=c.variant, lambda_t=c.lambda_t,
-                                    lambda_c=c.lambda_c, noise_px=c.noise_px)
-        landmarks = face.landmarks_at(c.noise_px) if synthetic else face.landmarks
-        kw = {} if c.lambda_t is None else {"lambda_t": c.lambda_t}
-        if synthetic:  # the contour treatment that matches how the jaw points were made
-            kw["contour"] = face.contour
+        base: dict[str, Any] = dict(face=index, face_name=face.name, group=face.group, variant=c.variant,
+                                    lambda_t=c.lambda_t, lambda_c=c.lambda_c, noise_px=c.noise_px)
+        landmarks = face.landmarks_at(c.noise_px)
+        kw = face.fit_keywords() | ({} if c.lambda_t is None else {"lambda_t": c.lambda_t})
         t0 = time.perf_counter()
         try:
             res = fit(landmarks, scheme, model, image_size=face.image_size, method=c.variant,  # the paper's units
                       lambda_c=c.lambda_c, experiment=Experiment(untied_units=True), **kw)
             elapsed = time.perf_counter() - t0
             extra = _params_of(res) if with_params else {}
-            if synthetic:
-                extra.update(_truth_metrics(res, face, model, scheme, landmarks))
+            extra.update(face.truth_metrics(res, model, scheme, landmarks))
             g, p = res.diagnostics, res.parameters
             rec = FitRecord(**base, ok=True, mse_px2=float(g.mse_px2), e_flip=int(g.e_flip), e_flipw=float(g.e_flipw),
                             estimated_animation_units=len(p.estimated_animation),

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -16,13 +17,14 @@ from candidefit.fit.options import FitOptions
 from candidefit.fit.prior import e_flip
 from candidefit.fit.schemes import LandmarkScheme
 from candidefit.fit.setup import FitSetup, prepare
+from candidefit.geometry.alignment import similarity_align
 from candidefit.model.candide import CandideModel
 
 #: Where the synthetic jaw-line points are (SyntheticConfig.jaw).
 JAW_MODES = ("silhouette", "vertices")
 
 __all__ = ["JAW_MODES", "SyntheticConfig", "SyntheticFace", "max_displacement", "fold_free_limits", "face_seeds",
-           "SyntheticGenerator", "generate_faces", "noise_floor"]
+           "SyntheticGenerator", "generate_faces", "noise_floor", "vertex_mse"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,27 @@ class SyntheticFace:
     def landmarks_at(self, noise_px: float) -> np.ndarray:
         """The feature points with noise of standard deviation ``noise_px`` pixels."""
         return self.clean_points + float(noise_px) * self.noise_pattern
+
+    @property
+    def name(self) -> str:
+        return f"synthetic-{self.index:04d}"
+
+    group = "synthetic"
+
+    def fit_keywords(self) -> dict[str, Any]:
+        """The contour treatment that matches how the jaw points were made."""
+        return {"contour": self.contour}
+
+    def truth_metrics(self, res, model: CandideModel, scheme: LandmarkScheme, landmarks: np.ndarray) -> dict:
+        """A fit ``res`` of ``landmarks`` against the truth: vertex MSE (and the mean face's), the parameter
+        errors as vertex displacement, the noise floor of ``landmarks``."""
+        used = model.used_vertices
+        d_s, d_a = max_displacement(model.S, model.n_vertices), max_displacement(model.A, model.n_vertices)
+        return {"vertex_mse": vertex_mse(res.mesh.v_hat[used], self.v_true[used]),
+                "shape_param_rmse": float(np.sqrt(np.mean(((res.parameters.s - self.shape) * d_s) ** 2))),
+                "animation_param_rmse": float(np.sqrt(np.mean(((res.parameters.a - self.animation) * d_a) ** 2))),
+                "noise_floor": noise_floor(self, scheme, landmarks),
+                "neutral_vertex_mse": vertex_mse(model.vertices[used], self.v_true[used])}
 
 
 def max_displacement(units: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -265,6 +288,13 @@ def generate_faces(model: CandideModel, scheme: LandmarkScheme, n: int, seed: in
     if not seeds:  # as before: no face, nothing checked
         return []
     return SyntheticGenerator(model, scheme, config).faces(seeds)
+
+
+def vertex_mse(v_hat: np.ndarray, v_true: np.ndarray) -> float:
+    """Mean squared 3D distance of the vertices ``v_hat`` to ``v_true`` (both (N, 3)) after the
+    least-squares similarity alignment of ``v_hat`` to ``v_true`` (model units²)."""
+    aligned = similarity_align(v_hat, v_true)
+    return float(np.mean(np.sum((aligned - v_true) ** 2, axis=1)))
 
 
 def noise_floor(face: SyntheticFace, scheme: LandmarkScheme, landmarks: np.ndarray) -> float:
