@@ -21,6 +21,7 @@ from candidefit.cli.common import (
 )
 from candidefit.cli.options import Detection, MaxFramesOpt, SeedOpt, shared_options
 from candidefit.errors import InputError
+from candidefit.util.words import counted
 
 __all__ = ["bench"]
 
@@ -145,7 +146,7 @@ def _print_bench(out: dict) -> None:
                           caption="; ".join(notes) or None))
     if out["fit_many_faces_per_s"]:
         rates = ", ".join(
-            f"{v:.0f} faces/s with {k} worker{'s' if k != '1' else ''} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
+            f"{v:.0f} faces/s with {counted(int(k), 'worker')} (start-up {out['fit_many_startup_s'][k]:.2f} s, "
             f"{out['fit_many_cpu_ms_per_face'][k]:.2f} ms CPU a face)" for k, v in out["fit_many_faces_per_s"].items())
         typer.echo(f"fit_many (DLT-S-lambda, wall time of {out['fit_many_faces']} faces, the bench faces repeated, "
                    f"workers started and warmed up before): {rates}")

@@ -22,6 +22,7 @@ from candidefit.errors import InputError
 from candidefit.util.atomic import atomic_path, cannot_write, write_file
 from candidefit.util.files import DEFAULT_MAX_PIXELS, check_regular_file, read_regular_file
 from candidefit.util.paths import opencv_path, shown_path
+from candidefit.util.words import counted
 
 __all__ = ["IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "is_image_name", "is_video_name", "skipped_files_line", "read_image",
            "write_image", "encode_image", "as_bgr", "image_header_size", "c_stderr_silenced", "DEFAULT_MAX_PIXELS",
@@ -52,7 +53,7 @@ def skipped_files_line(folder: str | os.PathLike, names: list[str], why: str) ->
     if not names:
         return None
     shown = ", ".join(names[:3]) + (", …" if len(names) > 3 else "")
-    return f"{os.fspath(folder)}: skipped {len(names)} file{'s' if len(names) != 1 else ''} ({why}): {shown}"
+    return f"{os.fspath(folder)}: skipped {counted(len(names), 'file')} ({why}): {shown}"
 
 
 #: Video codec (fourcc) used for each file suffix when none is given: H.264 (``avc1``, written

@@ -25,6 +25,7 @@ from candidefit.photo.rows import se_columns
 from candidefit.util.files import read_regular_file
 from candidefit.util.jsonable import parse_json
 from candidefit.util.paths import shown_path
+from candidefit.util.words import counted
 from candidefit.view.frames import Background, FrameImages, encode_jpeg, image_of_row, read_frame_images
 
 __all__ = ["ViewFrame", "Background", "Scene", "read_result", "read_track", "load_scene", "check_viewable",
@@ -101,7 +102,7 @@ def _image_entry(path: Path, doc: Mapping, image: int) -> Mapping:
         raise InputError("the file holds no photo's result ('images' is empty or not a list)", path)
     if not -len(entries) <= image < len(entries):
         raise InputError(f"image {image} asked for, but the file holds the results of {len(entries)} "
-                         f"photo{'s' if len(entries) != 1 else ''}", path, param="image")
+                         f"{counted(len(entries), 'photo')}", path, param="image")
     entry = entries[image]
     if not isinstance(entry, Mapping):
         raise InputError(f"not a candidefit result: photo {image} of 'images' is not an object", path)
