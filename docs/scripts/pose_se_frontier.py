@@ -7,9 +7,10 @@ Fits DLT-S-lambda (the default) to the protocol faces of both sets, splits each 
 error into its terms (the normal equations ``σ_NE``, the depth derivative ``∂θ/∂k``; see
 :func:`candidefit.geometry.head_pose.head_pose`), prints the coverage of today's constants,
 the residuals that set ``σ_NE`` per set (their size and roughness), and the constants ``(factor,
-floor, depth SD)`` of a grid whose worst miss of the 90-98% band over the six coverages (2 sets x 3 angles) is smallest;
-then the same with a jackknife term added (the read-off repeated without each of the eight
-non-contour feature groups, :data:`GROUPS`): ``(factor, jackknife factor, floor, depth SD)``.
+floor, depth SD)`` of a grid whose worst miss of the 90-98% band over the six coverages (2 sets x 3
+angles) is smallest; then the same with a jackknife term added (the read-off repeated without each of the eight
+non-contour feature groups, :data:`GROUPS`): ``(factor, jackknife factor, floor, depth SD)``; then per
+angle, constants of its own.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
-from candidefit.fit.camera_step import DEPTH_SD, R_HEAD, SE_FLOOR_DEG, SE_INFLATION
+from candidefit.fit.camera_step import DEPTH_SD, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, YAW_DEPTH_SD
 from candidefit.fit.fitter import Fitters
 from candidefit.geometry.head_pose import head_pose
 from candidefit.model.lookup import load_model
@@ -114,17 +115,37 @@ def main() -> None:
               f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px, "
               f"roughness of the fit's residual {np.median(rough):.2f} px, jackknife SE {np.median(jk, 0).round(2)}°")
         print(f"  Spearman ρ of |error| with σ_NE {_spearman(err, ne)}, with the jackknife SE {_spearman(err, jk)}")
-        print(f"  coverage now (×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth {DEPTH_SD}): "
-              f"{coverage(err, ne, dk, jk, SE_INFLATION, SE_FLOOR_DEG, DEPTH_SD).round(1)} %")
+        now = np.array(SE_INFLATION), np.array(SE_FLOOR_DEG), np.array([YAW_DEPTH_SD, DEPTH_SD, DEPTH_SD])
+        se_now = np.sqrt((now[0] * ne) ** 2 + now[1] ** 2 + (now[2] * dk) ** 2)
+        print(f"  coverage now (per yaw, pitch, roll: ×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth "
+              f"{(YAW_DEPTH_SD, DEPTH_SD, DEPTH_SD)}): {coverage(err, ne, dk, jk, *now).round(1)} %, "
+              f"Spearman ρ of |error| with the SE {_spearman(err, se_now)}")
     grid = itertools.product(np.arange(0.5, 3.01, 0.1), np.arange(0.0, 3.01, 0.25), np.arange(0.0, 0.301, 0.025))
     _best(sets, [(*c, 0.0) for c in grid], "")
     grid = itertools.product(np.arange(0.0, 3.01, 0.25), np.arange(0.0, 3.01, 0.5), np.arange(0.0, 0.301, 0.05),
                              np.arange(0.0, 4.01, 0.25))
     _best(sets, list(grid), " with the jackknife")
+    _best_per_angle(sets)
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> list[float]:
     return [round(float(spearmanr(a[:, i], b[:, i])[0]), 2) for i in range(3)]
+
+
+def _best_per_angle(sets: dict) -> None:
+    """Print, per angle, the ``(factor, floor, depth SD)`` of its own whose worse miss of :data:`BAND`
+    over the two sets is smallest (the constants need not be shared between the angles)."""
+    grid = list(itertools.product(np.arange(0.0, 4.01, 0.1), np.arange(0.0, 4.01, 0.25), np.arange(0.0, 0.401, 0.025)))
+    for k, angle in enumerate(("yaw", "pitch", "roll")):
+        scored = []
+        for factor, floor, depth in grid:
+            cov = np.array([coverage(*(t[:, k:k + 1] for t in sets[n][:3]), sets[n][6][:, k:k + 1], factor, floor,
+                                     depth)[0] for n in sets])
+            miss = max(float(np.max(cov - BAND[1])), float(np.max(BAND[0] - cov)))
+            scored.append((miss, (factor, floor, depth), cov))
+        miss, (factor, floor, depth), cov = min(scored, key=lambda t: t[0])
+        print(f"{angle} alone: ×{factor:.1f}, floor {floor:.2f}°, depth {depth:.3f}: coverage pt3d68 {cov[0]:.1f}, "
+              f"re-annotated {cov[1]:.1f} %; worst miss {miss:+.1f} points (< 0: inside the band)")
 
 
 def _best(sets: dict, grid: list, what: str) -> None:

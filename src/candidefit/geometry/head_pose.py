@@ -8,6 +8,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from candidefit.errors import InputError
@@ -60,16 +61,17 @@ def _angles(Rs: np.ndarray, frame: np.ndarray) -> tuple[tuple, np.ndarray, np.nd
     return angles, diff[:3].T / (2 * _EULER_STEP), diff[3] / (2 * _DEPTH_STEP)
 
 
-def _standard_errors(A, dk, cov, se_factor, se_floor_deg, depth_sd) -> np.ndarray:
+def _standard_errors(A, dk, cov, se_factor: ArrayLike, se_floor_deg: ArrayLike, depth_sd: ArrayLike) -> np.ndarray:
     """The standard errors of the angles (:func:`head_pose`) of derivatives ``A``, ``dk``
     (:func:`_angles`) from the covariance ``cov`` (6, 6) of the rotation increment, scale and shift."""
-    var = se_factor**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + se_floor_deg**2 + (depth_sd * dk) ** 2
+    c, floor, depth = (np.asarray(v, dtype=float) for v in (se_factor, se_floor_deg, depth_sd))
+    var = c**2 * np.maximum(np.diag(A @ cov[:3, :3] @ A.T), 0.0) + floor**2 + (depth * dk) ** 2
     return np.sqrt(var)
 
 
 def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point, *,
-              frame: np.ndarray | None = None, se_factor: float = 1.0, se_floor_deg: float = 0.0,
-              depth_sd: float = 0.0) -> HeadPose:
+              frame: np.ndarray | None = None, se_factor: ArrayLike = 1.0, se_floor_deg: ArrayLike = 0.0,
+              depth_sd: ArrayLike = 0.0) -> HeadPose:
     """The scaled-orthographic pose of rigid points ``X`` (N, 3) seen at ``x`` (N, 2): the affine
     least-squares camera rounded to the nearest scaled rotation (H&Z Alg. 7.2), lifted to a
     calibrated pinhole camera at depth ``f / s``.
@@ -81,8 +83,9 @@ def head_pose(X: np.ndarray, x: np.ndarray, focal_length: float, principal_point
     principal_point : (float, float)
     frame : ndarray (3, 3), optional
         The body frame whose angles' standard errors are given, in model coordinates (default: the model's).
-    se_factor, se_floor_deg, depth_sd : float
-        The standard errors are ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
+    se_factor, se_floor_deg, depth_sd : float or (float, float, float)
+        One value, or one per angle (yaw, pitch, roll). The standard errors are
+        ``sqrt((se_factor · σ_NE)² + (depth_sd · ∂θ/∂k)² + se_floor_deg²)``:
         ``σ_NE`` from ``σ² (JᵀJ)⁻¹`` of the reprojection error (rotation increment, scale,
         translation; ``σ²`` the residual variance), ``∂θ/∂k`` the angles' change per relative
         change ``k`` of the points' depth (which one view cannot determine).
