@@ -183,3 +183,32 @@ def test_pose_is_right_on_the_aflw_faces_with_exact_ground_truth(model, shared_d
         assert "pose_unreliable" not in [w.code for w in r.warnings], r.warnings  # folds or bent units may be warned of
     assert max(errors) < 7.0, np.round(errors, 1)
     assert float(np.mean(abs_err)) < 3.0
+
+
+def test_the_yaw_standard_error_ranks_and_covers_the_yaw_error_on_aflw(model, shared_dir):
+    """On the first 300 AFLW2000-3D protocol faces, both landmark sets: the yaw SE grows with the
+    yaw error (Spearman ρ ≥ 0.4; 0.54 / 0.53 on all 987, against −0.15 / −0.20 for the
+    normal-equation SE it replaced) and covers it within ±1.96 SE for 90–98% of the faces."""
+    from scipy.stats import spearmanr
+
+    from candidefit.evaluation.aflw import _head_angles_of
+    from candidefit.evaluation.aflw_data import (
+        aflw_angles,
+        aflw_pose_of_result,
+        angle_error_deg,
+        protocol_faces,
+        read_aflw,
+    )
+
+    faces = protocol_faces(read_aflw(shared_dir / "aflw2000", ("pt3d68", "reannotated")).faces, 300)
+    fitter = Fitter(model, "ibug68")
+    for name in ("pt3d68", "reannotated"):
+        err, se = [], []
+        for face in faces:
+            r = fitter.fit(face.landmarks[name], image_size=face.image_size)
+            truth = _head_angles_of(face.pose.yaw, face.pose.pitch, face.pose.roll)
+            err.append(abs(angle_error_deg(_head_angles_of(*aflw_angles(aflw_pose_of_result(r))), truth)[0]))
+            se.append(r.pose.standard_errors[0])
+        err, se = np.array(err), np.array(se)
+        assert spearmanr(err, se)[0] >= 0.4, name
+        assert 0.90 <= np.mean(err <= 1.96 * se) <= 0.98, name
