@@ -31,7 +31,7 @@ from candidefit.evaluation.aflw_data import (
     protocol_faces,
     read_aflw,
 )
-from candidefit.fit.camera_step import DEPTH_SD, R_HEAD, SE_FLOOR_DEG, SE_INFLATION, YAW_DEPTH_SD
+from candidefit.fit.camera_step import R_HEAD, SE_DEPTH_SD, SE_FLOOR_DEG, SE_INFLATION
 from candidefit.fit.fitter import Fitters
 from candidefit.geometry.head_pose import head_pose
 from candidefit.model.lookup import load_model
@@ -115,10 +115,10 @@ def main() -> None:
               f"median RMSE of the fit {np.median(fit):.2f} px, of the read-off {np.median(rig):.2f} px, "
               f"roughness of the fit's residual {np.median(rough):.2f} px, jackknife SE {np.median(jk, 0).round(2)}°")
         print(f"  Spearman ρ of |error| with σ_NE {_spearman(err, ne)}, with the jackknife SE {_spearman(err, jk)}")
-        now = np.array(SE_INFLATION), np.array(SE_FLOOR_DEG), np.array([YAW_DEPTH_SD, DEPTH_SD, DEPTH_SD])
+        now = np.array(SE_INFLATION), np.array(SE_FLOOR_DEG), np.array(SE_DEPTH_SD)
         se_now = np.sqrt((now[0] * ne) ** 2 + now[1] ** 2 + (now[2] * dk) ** 2)
         print(f"  coverage now (per yaw, pitch, roll: ×{SE_INFLATION}, floor {SE_FLOOR_DEG}°, depth "
-              f"{(YAW_DEPTH_SD, DEPTH_SD, DEPTH_SD)}): {coverage(err, ne, dk, jk, *now).round(1)} %, "
+              f"{SE_DEPTH_SD}): {coverage(err, ne, dk, jk, *now).round(1)} %, "
               f"Spearman ρ of |error| with the SE {_spearman(err, se_now)}")
     grid = itertools.product(np.arange(0.5, 3.01, 0.1), np.arange(0.0, 3.01, 0.25), np.arange(0.0, 0.301, 0.025))
     _best(sets, [(*c, 0.0) for c in grid], "")

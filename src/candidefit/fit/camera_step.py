@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from candidefit.fit.result import FitResult
 
 __all__ = ["FitPose", "initial_camera", "degeneracy", "with_head_pose", "head_pose", "head_angles", "FRONTAL_TILT_DEG",
-           "R_HEAD", "SE_INFLATION", "SE_FLOOR_DEG", "DEPTH_SD", "YAW_DEPTH_SD"]
+           "R_HEAD", "SE_INFLATION", "SE_FLOOR_DEG", "SE_DEPTH_SD"]
 
 
 def _row(table: dict[type, Any], camera: Any) -> Any:
@@ -107,26 +107,22 @@ def degeneracy(camera: Camera, X: Any) -> list[str]:
 
 # --- the head pose ---------------------------------------------------------------------------
 
-# The calibration of the head angles' standard errors (head_pose's se_factor, se_floor_deg,
-# depth_sd), one value per angle (yaw, pitch, roll); measured in docs/research/head_pose_frontier.md
-# ("Standard errors") with docs/scripts/pose_se_frontier.py.
-#: Factor on the normal-equation standard errors: the residuals are model error, partly absorbed
-#: by the fitted shape and correlated between points (pitch, roll: set on AFLW2000-3D). The yaw's
-#: is small: near frontal the normal equations over-state its error (a left-right symmetric
-#: model error turns no yaw), and its error follows the depth term instead.
-SE_INFLATION = (0.1, 2.5, 2.5)
+# The calibration of the head angles' standard errors, one value per angle (yaw, pitch, roll):
+# SE² = (SE_INFLATION·σ_NE)² + (SE_DEPTH_SD·∂θ/∂k)² + SE_FLOOR_DEG² (head_pose's se_factor, depth_sd,
+# se_floor_deg). Set on AFLW2000-3D, both landmark sets, checked on each half of its faces
+# (docs/research/head_pose.md, "The angles' own constants"; docs/scripts/pose_se_frontier.py).
+#: Factor on the normal-equation standard errors σ_NE. Roll: ×2.5, its residuals are model error,
+#: partly absorbed by the fitted shape and correlated between points. Pitch: the plain σ_NE plus
+#: a floor. Yaw: small, since near frontal σ_NE over-states its error (a left-right symmetric
+#: model error turns no yaw) and the yaw's error follows the depth term instead.
+SE_INFLATION = (0.1, 1.0, 2.5)
+#: The relative SD of a face's depth for its width that the yaw's error follows (Spearman 0.54
+#: with |error|): 0.4, more than the 0.15 the Surrey Face Model's faces spread by
+#: (``tests/test_head_pose.py``); pitch and roll errors do not follow the depth term.
+SE_DEPTH_SD = (0.4, 0.0, 0.0)
 #: Added in quadrature, degrees: the ground truth's own uncertainty (±1–3° on AFLW2000-3D) and that
-#: of the frontal direction (pitch, roll).
-SE_FLOOR_DEG = (0.0, 2.0, 2.0)
-#: Relative standard deviation of a face's depth for its width: the spread of the depth-to-width
-#: scale among the Surrey Face Model's faces (its PCA, each sample aligned to CANDIDE-3's mean
-#: feature points with one scale per axis: z/x has SD 0.15; ``tests/test_head_pose.py``
-#: recomputes it). The fitted shape units leave the depth free, and yaw and pitch scale with it.
-DEPTH_SD = 0.15
-#: The depth SD the yaw's standard error takes, larger than :data:`DEPTH_SD`: on AFLW2000-3D the
-#: yaw errors follow the depth term (Spearman 0.55 with |error| on both landmark sets) at about
-#: 2.7 × the Surrey faces' spread (set on half the faces, checked on the other half).
-YAW_DEPTH_SD = 0.4
+#: of the frontal direction; none for the yaw, whose depth term is never zero off frontal.
+SE_FLOOR_DEG = (0.0, 3.5, 2.0)
 
 
 def head_angles(R: np.ndarray) -> np.ndarray:
@@ -216,7 +212,7 @@ def _estimated_pose(result: FitResult, numeric: list) -> tuple[FitPose | None, s
     try:
         with numeric_warnings(numeric):
             pose = scaled_orthographic_pose(X, x, f, pp, frame=R_HEAD, se_factor=SE_INFLATION,
-                                            se_floor_deg=SE_FLOOR_DEG, depth_sd=(YAW_DEPTH_SD, DEPTH_SD, DEPTH_SD))
+                                            se_floor_deg=SE_FLOOR_DEG, depth_sd=SE_DEPTH_SD)
     except (CandidefitError, np.linalg.LinAlgError) as exc:  # degenerate: no pose; the fit stands
         depth = float(np.ptp(X[:, 2])) if len(X) else 0.0
         return None, (f"no scaled-orthographic pose fits the {len(X)} rigid model points (depth extent "
