@@ -117,12 +117,12 @@ def degeneracy(camera: Camera, X: Any) -> list[str]:
 #: model error turns no yaw) and the yaw's error follows the depth term instead.
 SE_INFLATION = (0.1, 1.0, 2.5)
 #: The relative SD of a face's depth for its width that the yaw's error follows (Spearman 0.54
-#: with |error|): 0.4, more than the 0.15 the Surrey Face Model's faces spread by
+#: with |error|): 0.375, more than the 0.15 the Surrey Face Model's faces spread by
 #: (``tests/test_head_pose.py``); pitch and roll errors do not follow the depth term.
-SE_DEPTH_SD = (0.4, 0.0, 0.0)
+SE_DEPTH_SD = (0.375, 0.0, 0.0)
 #: Added in quadrature, degrees: the ground truth's own uncertainty (±1–3° on AFLW2000-3D) and that
-#: of the frontal direction; none for the yaw, whose depth term is never zero off frontal.
-SE_FLOOR_DEG = (0.0, 3.5, 2.0)
+#: of the frontal direction; small for the yaw, whose depth term is zero only at frontal.
+SE_FLOOR_DEG = (0.5, 3.5, 2.0)
 
 
 def head_angles(R: np.ndarray) -> np.ndarray:

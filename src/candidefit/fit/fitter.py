@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import FitError, InputError
 from candidefit.fit import checks
 from candidefit.fit.options import COORDINATE_MAX_PX, Experiment, FitOptions, merge_options
 from candidefit.fit.procedures import PROCEDURES, FitState, Problem
@@ -28,6 +28,7 @@ from candidefit.fit.uncertainty import normal_matrices, standard_errors
 from candidefit.geometry.cameras import camera_class
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
+from candidefit.util.words import counted
 
 if TYPE_CHECKING:
     from candidefit.fit.person import PersonFit
@@ -385,8 +386,9 @@ class Fitter:
         (:meth:`start_workers`), else ``jobs`` started for this call (1 or None: this process).
 
         Returns ``[fit(x) for x in batch]`` (but ``time_s``) for any ``jobs`` (capped to the usable
-        CPUs with a UserWarning); raises the first bad input's InputError (``input K: ...``, K its
-        0-based index), or CandidefitError when a worker died (the held workers are then closed).
+        CPUs with a UserWarning); raises, once every input is fitted, the first failed input's
+        InputError or FitError (``input K: ...``, K its 0-based index; the held workers stay), or
+        CandidefitError when a worker died (the held workers are then closed).
         """
         from candidefit.util.workers import WorkerPool, capped_jobs
 
@@ -406,13 +408,13 @@ class Fitter:
 
     def _collect(self, items: list, parts: Generator) -> list[FitResult]:
         """The results of fit_many's ``items`` in input order from ``parts``, ``(start, [outcomes])``
-        in any order (:func:`_fit_one`); the first bad input raised once all are in."""
+        in any order (:func:`_fit_one`); the first failed input's error raised once all are in."""
         results: list = [None] * len(items)
-        bad: dict[int, InputError] = {}
+        bad: dict[int, InputError | FitError] = {}
         with closing(parts) as chunks:  # stopped early (Ctrl-C): the workers are terminated
             for start, outcomes in chunks:
                 for i, outcome in enumerate(outcomes, start=start):
-                    if isinstance(outcome, InputError):
+                    if isinstance(outcome, (InputError, FitError)):
                         bad[i] = outcome
                         continue
                     # the feature points as the worker took them (its input was valid, so no checks again)
@@ -420,8 +422,11 @@ class Fitter:
                     f = _real_array(items[i][0], "landmarks")[setup.point_indices]
                     results[i] = setup.result(f, outcome)
         if bad:
-            k, more = min(bad), f" (and {len(bad) - 1} more bad input(s))" if len(bad) > 1 else ""
-            raise InputError(f"input {k}: {bad[k].message}{more}", bad[k].path, bad[k].line, bad[k].param)
+            k, more = min(bad), f" (and {counted(len(bad) - 1, 'more failed input')})" if len(bad) > 1 else ""
+            exc = bad[k]
+            if isinstance(exc, InputError):
+                raise InputError(f"input {k}: {exc.message}{more}", exc.path, exc.line, exc.param)
+            raise FitError(f"input {k}: {exc}{more}")
         return results
 
     # the skeleton ---------------------------------------------------------------------------
@@ -573,13 +578,14 @@ def _warm_up(fitter: Fitter) -> None:
         fitter.fit(f, image_size=(640, 480))
 
 
-def _fit_one(fitter: Fitter, item: tuple) -> FitState | InputError:
+def _fit_one(fitter: Fitter, item: tuple) -> FitState | InputError | FitError:
     """The measured :class:`~candidefit.fit.procedures.FitState` of fitting one fit_many item
-    ``(landmarks, image_size)`` (BLAS threads as the worker set them); a bad input's InputError."""
+    ``(landmarks, image_size)`` (BLAS threads as the worker set them); a bad input's InputError, a
+    failed fit's FitError."""
     landmarks, image_size = item
     t_start = time.perf_counter()
     try:
         one = fitter._for_points(landmarks)
         return one._solve(one._problem(landmarks, image_size, None, None), t_start)
-    except InputError as exc:
+    except (InputError, FitError) as exc:
         return exc

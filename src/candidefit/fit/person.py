@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, cast
 import numpy as np
 from scipy.linalg import lapack
 
-from candidefit.errors import InputError
+from candidefit.errors import FitError, InputError
 from candidefit.fit.contour import _Corr, _update_contour
 from candidefit.fit.kernels import normal_equations, triangle_columns
 from candidefit.fit.result import FitResult
@@ -56,7 +56,7 @@ class PersonFit:
         The shared shape and its standard error (NaN for a unit no view estimates).
     results : tuple of FitResult or None
         One per view, in input order: the fit with the shared shape held; a left-out view's
-        own fit (None when its input was bad).
+        own fit (None when its input was bad or its fit failed with a FitError).
     names : tuple of str
         One per view, told apart: a name given again gets `` (2)``, `` (3)``, ...
     left_out : dict
@@ -288,11 +288,11 @@ def _first_fits(fitters: list, views: list[PersonView]) -> tuple[list[_Start | N
                 raise fitter
             fitter = fitters[k] = fitter._for_points(view.landmarks)
             problem = fitter._problem(view.landmarks, view.image_size, None, None)
-        except InputError as exc:
+            start = _solve(fitter, problem, checked=len(views) == 1)
+        except (InputError, FitError) as exc:
             starts.append(None)
-            left_out[k] = f"bad input: {exc}"
+            left_out[k] = f"{'bad input' if isinstance(exc, InputError) else 'no fit'}: {exc}"
             continue
-        start = _solve(fitter, problem, checked=len(views) == 1)
         starts.append(start)
         reason = _bad_reason(start)
         if reason:

@@ -1,0 +1,46 @@
+"""Defects a fourth new-user trial found through the Python API (/work/notes/trial4_report.md
+of the session that fixed them): each test failed before its fix."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from candidefit.errors import FitError
+from candidefit.evaluation.synthetic import generate_faces
+from candidefit.fit.fitter import Fitter
+from candidefit.fit.person import PersonView
+
+
+@pytest.fixture(scope="module")
+def pinhole_faces(model):
+    """A pinhole-camera Fitter, four synthetic faces and one whose points no pinhole pose puts in
+    front of the camera (a FitError, not an InputError: the points themselves are valid)."""
+    fitter = Fitter(model, "ibug68", camera="pinhole")
+    faces = generate_faces(model, fitter.scheme, 4, seed=0)
+    good = [(f.landmarks, f.image_size) for f in faces]
+    garbage = faces[0].landmarks + np.random.default_rng(5).normal(0, 60, faces[0].landmarks.shape)
+    with pytest.raises(FitError):
+        fitter.fit(garbage, image_size=faces[0].image_size)
+    return fitter, good, (garbage, faces[0].image_size)
+
+
+def test_fit_many_names_the_input_whose_fit_failed_and_keeps_the_held_workers(pinhole_faces):
+    fitter, good, garbage = pinhole_faces
+    with pytest.raises(FitError, match=r"^input 2: pinhole pose estimate"):
+        fitter.fit_many([good[0], good[1], garbage, good[2]])
+    with fitter.start_workers(2) as pool:
+        with pytest.raises(FitError, match=r"^input 1: .* \(and 1 more failed input\)"):
+            fitter.fit_many([good[0], garbage, garbage])
+        assert pool.running  # a failed fit is the input's, not the workers'
+        again = fitter.fit_many(good)
+    assert [r.parameters.a.tolist() for r in again] == [fitter.fit(*g).parameters.a.tolist() for g in good]
+
+
+def test_fit_person_leaves_a_view_whose_fit_failed_out_with_a_warning(pinhole_faces):
+    fitter, good, garbage = pinhole_faces
+    views = [PersonView(*good[0], name="a"), PersonView(*garbage, name="bad"), PersonView(*good[1], name="b")]
+    with pytest.warns(UserWarning, match=r"^bad left out of the shared shape: no fit: pinhole pose estimate"):
+        person = fitter.fit_person(views)
+    assert list(person.left_out) == ["bad"] and person.results[1] is None
+    assert person.results[0] is not None and person.results[2] is not None
