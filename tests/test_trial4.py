@@ -44,3 +44,45 @@ def test_fit_person_leaves_a_view_whose_fit_failed_out_with_a_warning(pinhole_fa
         person = fitter.fit_person(views)
     assert list(person.left_out) == ["bad"] and person.results[1] is None
     assert person.results[0] is not None and person.results[2] is not None
+
+
+def test_the_fitters_of_missing_points_are_dropped_least_recently_used_first(model):
+    """A Fitter keeps the restricted Fitters of the last SETUP_CACHE_SIZE sets of missing points;
+    a set used again stays (before: all were dropped when the ninth came, so a stream of faces
+    cycling through nine occlusion patterns set up every fit anew)."""
+    from candidefit.fit import fitter as fitter_module
+
+    fitter = Fitter(model, "ibug68")
+    face = generate_faces(model, fitter.scheme, 1, seed=0)[0]
+    paired = fitter.scheme.point_indices
+
+    def missing(k: int) -> np.ndarray:
+        lm = face.landmarks.copy()
+        lm[paired[k]] = np.nan
+        return lm
+
+    first = fitter._for_points(missing(0))
+    for k in range(1, fitter_module.SETUP_CACHE_SIZE + 3):
+        fitter._for_points(missing(k))
+        assert fitter._for_points(missing(0)) is first  # used again: kept
+    assert len(fitter._restricted) == fitter_module.SETUP_CACHE_SIZE
+    assert fitter._for_points(missing(1)) is not None and len(fitter._restricted) == fitter_module.SETUP_CACHE_SIZE
+
+
+def test_a_cached_colouring_is_a_fresh_networkx_colouring_of_the_graph():
+    """The subsets' colourings are shared through a cache keyed by the correlation graph: each
+    equals a fresh greedy colouring (fewest colours, first strategy on a tie) of its graph."""
+    import networkx as nx
+
+    from candidefit.fit.subsets import _STRATEGIES, correlation_matrix, correlation_subsets
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        C = correlation_matrix(rng.normal(size=(30, 12)) @ rng.normal(size=(12, 12)))
+        G = nx.Graph()
+        G.add_nodes_from(range(12))
+        G.add_edges_from((i, j) for i in range(12) for j in range(i + 1, 12) if abs(C[i, j]) >= 0.3)
+        best = min((nx.greedy_color(G, strategy=s) for s in _STRATEGIES), key=lambda c: max(c.values()))
+        classes = sorted((sorted(n for n in best if best[n] == c) for c in set(best.values())), key=lambda g: g[0])
+        assert correlation_subsets(C, 0.3) == classes
+        assert all(abs(C[i, j]) < 0.3 for U in classes for i in U for j in U if i < j)

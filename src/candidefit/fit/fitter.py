@@ -283,7 +283,7 @@ class Fitter:
         self.term = setup.prior.term(self.options.prior, hinge_weight=self.experiment.hinge_weight)
         self._pool: WorkerPool | None = None  # fit_many's workers, held between calls (start_workers)
         self._hinges: list = []  # the prior terms of :meth:`_unfold`, made at their first use
-        self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters, by the points given
+        self._restricted: dict[bytes, Fitter] = {}  # :meth:`_for_points`'s Fitters by the points given, LRU order
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -328,7 +328,7 @@ class Fitter:
         given = np.asarray(~np.isnan(a).any(axis=1)) if ok else None
         if given is None or given[self.scheme.point_indices].all():
             return self
-        if (fitter := self._restricted.get(key := given.tobytes())) is None:
+        if (fitter := self._restricted.pop(key := given.tobytes(), None)) is None:
             scheme, need = self.scheme.restricted(given), camera_class(self.kind).min_points
             n, of = scheme.point_indices.size, self.scheme.point_indices.size
             missing = (f"only {n} of the scheme's {of} points with model vertices are given "
@@ -339,8 +339,9 @@ class Fitter:
             if camera_class(self.kind).needs_3d_points and not fitter.setup().spans_3d:  # the points' fault
                 raise InputError(f"{missing}; the model vertices of the {n} feature points lie on one plane; the "
                                  f"{self.kind} camera cannot be estimated from them", param="landmarks")
-            self._restricted = self._restricted if len(self._restricted) < SETUP_CACHE_SIZE else {}
-            self._restricted[key] = fitter
+            if len(self._restricted) >= SETUP_CACHE_SIZE:  # the least recently used goes
+                del self._restricted[next(iter(self._restricted))]
+        self._restricted[key] = fitter  # (again) the most recently used
         return fitter
 
     def start_workers(self, jobs: int) -> WorkerPool:

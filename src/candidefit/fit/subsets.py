@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -44,6 +45,8 @@ def check_lambda_c(lambda_c) -> float:
 
 _STRATEGIES = ("largest_first", "DSATUR", "smallest_last", "independent_set",
                "connected_sequential_bfs")
+#: Colourings kept by :func:`_colour_classes` (each a few hundred bytes).
+COLOURING_CACHE_SIZE = 512
 
 
 def restrict_rows(M: np.ndarray, vertex_indices) -> np.ndarray:
@@ -88,24 +91,32 @@ def correlation_subsets(C: np.ndarray, lambda_c: float) -> list[list[int]]:
     >>> correlation_subsets(C, 0.95)
     [[0, 1, 2]]
     """
-    import networkx as nx
-
     lambda_c = check_lambda_c(lambda_c)
     C = np.asarray(C)
     k = C.shape[0]
     if k == 0:
         return []
+    iu, ju = np.nonzero(np.triu(np.abs(C) >= lambda_c, 1))
+    return [list(U) for U in _colour_classes(k, tuple(zip(iu.tolist(), ju.tolist(), strict=True)))]
+
+
+@lru_cache(maxsize=COLOURING_CACHE_SIZE)
+def _colour_classes(k: int, edges: tuple[tuple[int, int], ...]) -> tuple[tuple[int, ...], ...]:
+    """The colour classes of the graph on ``range(k)`` with ``edges``: the greedy colouring with the
+    fewest colours (the first such of :data:`_STRATEGIES` on a tie), each class sorted, ordered by
+    their smallest node. Cached by the graph itself (its immutable content), so that the Fitters
+    of one scheme restricted to different missing points share the colourings their graphs share."""
+    import networkx as nx
+
     G = nx.Graph()
     G.add_nodes_from(range(k))
-    iu, ju = np.nonzero(np.triu(np.abs(C) >= lambda_c, 1))
-    G.add_edges_from(zip(iu.tolist(), ju.tolist(), strict=True))
-    # the colouring with the fewest colours (the first such strategy's on a tie)
+    G.add_edges_from(edges)
     colourings: list[dict[int, int]] = [nx.greedy_color(G, strategy=s) for s in _STRATEGIES]
     best = min(colourings, key=lambda col: max(col.values()) + 1)
     groups: dict[int, list[int]] = {}
     for node, c in best.items():
         groups.setdefault(c, []).append(node)
-    return sorted((sorted(g) for g in groups.values()), key=lambda g: g[0])
+    return tuple(sorted((tuple(sorted(g)) for g in groups.values()), key=lambda g: g[0]))
 
 
 @dataclass(frozen=True)

@@ -48,19 +48,20 @@ class UnitTies:
         return {n: tuple(js) for n, js in out.items()}
 
 
-def _partner(j: int, names: tuple[str, ...]) -> int | None:
-    """The other side's unit of a left/right FAP pair (``close_t_l_eyelid`` ↔ ``close_t_r_eyelid``)."""
-    tail = names[j].split(" ", 1)[-1]
+@lru_cache(maxsize=4)
+def _partners(names: tuple[str, ...]) -> tuple[int | None, ...]:
+    """Each unit's other-side unit of a left/right FAP pair (``close_t_l_eyelid`` ↔
+    ``close_t_r_eyelid``), None where it has none."""
     tails = [n.split(" ", 1)[-1] for n in names]
-    for a, b in _SIDES:
-        for x, y in ((a, b), (b, a)):
-            if x in tail and tail.replace(x, y) in tails:
-                return tails.index(tail.replace(x, y))
-    return None
 
+    def partner(tail: str) -> int | None:
+        for a, b in _SIDES:
+            for x, y in ((a, b), (b, a)):
+                if x in tail and tail.replace(x, y) in tails:
+                    return tails.index(tail.replace(x, y))
+        return None
 
-def _cos(u: np.ndarray, v: np.ndarray) -> float:
-    return float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
+    return tuple(partner(t) for t in tails)
 
 
 @lru_cache(maxsize=16)
@@ -82,16 +83,28 @@ def unit_ties(model: CandideModel, scheme: LandmarkScheme) -> UnitTies:
     B = scheme.without_contour().pair_rows(model.A).reshape(-1, 3, K)[:, :2, :].reshape(-1, K)
     names, ids = model.animation_unit_names, model.animation_unit_ids
     live = np.linalg.norm(B, axis=0) > 1e-9 * max(float(np.abs(B).max(initial=0.0)), 1e-300)  # B empty: all contour
+    unit = B / np.where(live, np.linalg.norm(B, axis=0), 1.0)  # the columns' directions
+    partners = _partners(tuple(names))
     kept: list[int] = []
     tied: dict[int, tuple[int, float]] = {}
     for j in map(int, np.flatnonzero(live)):  # model order: the AUVs first, AUV6 before AUV7 and AUV10
-        k = _partner(j, names)
+        k = partners[j]
         candidates = [B[:, j]] + ([B[:, j] + B[:, k]] if k is not None and live[k] else [])
         named = [n for n in kept if ids[n].startswith("AUV")]
-        best = max(((_cos(c, B[:, n]), n) for c in candidates for n in named), key=lambda x: abs(x[0]),
-                   default=(0.0, -1))
+        best = _best_cosine(candidates, unit[:, named], named)
         if abs(best[0]) >= TIE_CORRELATION and (scheme.name not in AUVS_KEPT or not ids[j].startswith("AUV")):
             tied[j] = (best[1], best[0])
         else:
             kept.append(j)
     return UnitTies(scheme.name, tied)
+
+
+def _best_cosine(candidates: list[np.ndarray], directions: np.ndarray, named: list[int]) -> tuple[float, int]:
+    """The cosine of largest magnitude between a candidate motion and a named unit's direction
+    (a column of ``directions``), and that unit; the first such in (candidate, unit) order;
+    ``(0.0, -1)`` without named units."""
+    if not named:
+        return 0.0, -1
+    cos = np.concatenate([directions.T @ c / np.linalg.norm(c) for c in candidates])
+    i = int(np.argmax(np.abs(cos)))
+    return float(cos[i]), named[i % len(named)]
