@@ -86,3 +86,4 @@ def test_a_cached_colouring_is_a_fresh_networkx_colouring_of_the_graph():
         classes = sorted((sorted(n for n in best if best[n] == c) for c in set(best.values())), key=lambda g: g[0])
         assert correlation_subsets(C, 0.3) == classes
         assert all(abs(C[i, j]) < 0.3 for U in classes for i in U for j in U if i < j)
+
