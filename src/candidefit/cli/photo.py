@@ -426,7 +426,9 @@ class _TrackJob(_Tally):
             if not self.json_out:
                 files = [*res.files["table"], *(res.files[k] for k in ("video", "openface", "gltf")
                                                 if res.files.get(k)), res.files["json"]]
-                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames{_held_focal(res)}; wrote "
+                skipped = f" ({res.n_not_scanned} not scanned while no face was found)" * bool(res.n_not_scanned)
+                stdout_line(f"{video}: face in {res.n_found} of {res.n_frames} frames{skipped}{_held_focal(res)}; "
+                            "wrote "
                             + ", ".join(files))
         except Exception as exc:  # noqa: BLE001 - reported against this video; the batch goes on
             live = self.source is not None and getattr(exc, "param", None) == "source"  # names --source, not a file

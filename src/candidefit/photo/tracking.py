@@ -121,10 +121,11 @@ class TrackOptions:
 class TrackResult:
     """What :func:`track_video` did: the per-frame ``rows`` (:func:`frame_row`) and ``columns``; the
     shared ``shape`` once settled; ``files`` (``name``, ``table``, ``video``, ``json``, ``openface``,
-    ``gltf``); ``warnings``; the OpenFace CSV's rows (``openface_table``); the frames whose warm start
-    was rejected (``warm_start_rejected``) or that were detected ahead of the schedule (``redetected``),
-    each with the reason; ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds
-    per stage (``timing``); the ``detect_every`` and ``smooth`` used, the model's fingerprint, the fit
+    ``gltf``); ``warnings``; the OpenFace CSV's rows (``openface_table``; empty unless
+    ``TrackOptions.openface``); the frames whose warm start was rejected (``warm_start_rejected``)
+    or that were detected ahead of the schedule (``redetected``), each with the reason;
+    ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds per stage
+    (``timing``); the ``detect_every`` and ``smooth`` used, the model's fingerprint, the fit
     ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
 
     rows: list
@@ -157,6 +158,11 @@ class TrackResult:
     def n_found(self) -> int:
         return sum(1 for r in self.rows if r["face_found"])
 
+    @property
+    def n_not_scanned(self) -> int:
+        """Frames not looked at while no face was found (``face_found`` and ``detected`` False)."""
+        return sum(1 for r in self.rows if not r["face_found"] and not r.get("detected"))
+
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (``NAME_track.json``): version, settings, options, frame counts, the
         shared ``shape`` by unit name, ``timing``, ``outputs``, warnings (``frame_warnings``: the
@@ -174,6 +180,7 @@ class TrackResult:
                        "warm_start_rejected_frames": [k for k, _ in self.warm_start_rejected],
                        "detect_every": self.detect_every, "smooth": self.smooth,
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
+                       "frames_not_scanned": self.n_not_scanned,
                        "redetected_frames": [k for k, _ in self.redetected],
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
@@ -223,7 +230,7 @@ def track_video(
             raise InputError(f"{name} must be a callable {call} or None, got {hook!r}", param=name)
     checked_detector(detector)  # before the output folder is made
     identity = _check_identity(track.identity, model)
-    policy = RedetectionPolicy(track.detect_every if isinstance(detector, BoxLandmarker) else 1)  # else: only scans
+    every = track.detect_every if isinstance(detector, BoxLandmarker) else 1  # else: only scans
     video = Path(video)
     if frames is None and is_image_name(video) and video.is_file():  # as fit_image refuses a video
         raise InputError("a photo, not a video: fit_image (candidefit fit) fits photos", path=video)
@@ -233,7 +240,7 @@ def track_video(
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
-        loop = _FrameLoop(detector, model, opts, policy, track, identity, experiment)
+        loop = _FrameLoop(detector, model, opts, RedetectionPolicy(every, fps), track, identity, experiment)
         out = None
         try:  # whatever ends the run before its commit (a signal at any point), no temporary file stays
             out = _TrackWriter(video, out_dir, stem, fps, model, track)
@@ -346,9 +353,10 @@ class _FrameLoop:
         self.warm_start, self.min_score = track.warm_start, track.min_score
         self.settle_frames = track.settle_frames if track.share_shape else None
         self.rows: list[dict] = []
-        self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68"))
+        #: the OpenFace CSV's columns, [] when it is not asked for (no OpenFace rows then)
+        self.openface_columns = openface_columns(getattr(detector, "scheme", "ibug68")) if track.openface else []
         self.openface: list[dict] = []
-        self.actions: list[np.ndarray | None] = []  # each frame's actions as written (None: no face)
+        self.actions: list[np.ndarray | None] = []  # with openface: each frame's actions as written (None: no face)
         #: how the shape is fixed (track_video's identity): None, "joint", "auto", or a shape held now
         self.identity = identity if isinstance(identity, str) else None
         self.given: np.ndarray | None = identity if isinstance(identity, np.ndarray) else None
@@ -373,7 +381,8 @@ class _FrameLoop:
         their finite faces for the whole track (a warning naming ``video`` when it is at a bound).
         Returns the frames read (kept to be fitted again); none with a face: the next call reads on."""
         track = TrackOptions(share_shape=False, warm_start=False, min_score=self.min_score)
-        probe = _FrameLoop(self.detector, self.model, self.options, RedetectionPolicy(self.policy.every), track,
+        policy = RedetectionPolicy(self.policy.every, self.policy.fps)
+        probe = _FrameLoop(self.detector, self.model, self.options, policy, track,
                            self.given)  # a given identity's shape, else each frame its own
         probe.fitters = self.fitters
         lead: list[tuple[int, float, np.ndarray]] = []
@@ -415,8 +424,9 @@ class _FrameLoop:
                 self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
-        self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
-        self.actions.append(None if face is None else face.result.parameters.a if animation is None else animation)
+        if self.openface_columns:  # only for the OpenFace CSV asked for (about 3% of a frame's time)
+            self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
+            self.actions.append(None if face is None else face.result.parameters.a if animation is None else animation)
         return face, animation
 
     def settings(self) -> dict[str, Any]:
@@ -471,6 +481,8 @@ class _FrameLoop:
         settled = self.fixed_shape is not None or self.settle_frames is None  # cold until the shape is fixed
         warm = self.warm_start and settled and self.guard.anchor is not None
         policy, previous = self.policy, self.previous if warm else None
+        if not policy.scan_due(index):  # no face lately: this frame is not looked at
+            return ImageFit(None, None, (frame.shape[1], frame.shape[0]), (), None, {"total": 0.0}), False, None, False
         box, lost = policy.tracking_box(index, frame)
         if lost is not None:
             self.redetected.append((index, lost))
@@ -604,7 +616,8 @@ class _TrackWriter:
                              complete=interrupted is None, interrupted=interrupted, redetected=loop.redetected,
                              timing=loop.stages, detect_every=loop.policy.every, smooth=self.track.smooth,
                              model_fingerprint=self.model.fingerprint, options=loop.options,
-                             openface_table=with_video_neutral(self.model, loop.openface, loop.actions),
+                             openface_table=with_video_neutral(self.model, loop.openface, loop.actions)
+                             if self.track.openface else [],
                              settings=loop.settings())
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept

@@ -26,8 +26,9 @@ from candidefit.photo.detect import landmarks_box
 from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, fit_image
 
 __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPolicy", "DETECT_EVERY_DEFAULT",
-           "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK", "WARM_ITERATIONS",
-           "warm_options", "FOCAL_FRAMES", "FOCAL_LOOKAHEAD", "needs_focal", "plausible_focal", "held_focal"]
+           "lost_gap", "LOST_SCANS", "warm_start_point", "camera_scale", "fit_tracked_frame", "WARM_START_LEAK",
+           "WARM_ITERATIONS", "warm_options", "FOCAL_FRAMES", "FOCAL_LOOKAHEAD", "needs_focal", "plausible_focal",
+           "held_focal"]
 
 
 class ExponentialSmoother:
@@ -202,17 +203,51 @@ def _patch(image: np.ndarray, box: Sequence[float], size: int = PATCH) -> np.nda
     return p / norm if norm > 1e-9 else None
 
 
+#: While no face is found: the first ``LOST_SCANS`` frames are scanned, then the gaps between
+#: scans double from 2 up to :func:`lost_gap` frames (docs/tracking.md "Frames without a face").
+LOST_SCANS, LOST_GAP_MAX, LOST_GAP_S = 4, 8, 0.25
+
+
+def lost_gap(every: int, fps: float | None) -> int:
+    """The widest gap (frames) between scans while no face is found: :data:`LOST_GAP_MAX`, at most
+    :data:`LOST_GAP_S` seconds at ``fps`` (None or not positive: unknown) and at most ``every``.
+
+    >>> lost_gap(30, 30.0), lost_gap(30, 10.0), lost_gap(1, 30.0), lost_gap(30, None)
+    (8, 2, 1, 8)
+    """
+    cap = LOST_GAP_MAX
+    if fps is not None and math.isfinite(fps) and fps > 0:
+        cap = min(cap, max(1, round(LOST_GAP_S * fps)))
+    return max(1, min(cap, every))
+
+
 class RedetectionPolicy:
     """When :func:`~candidefit.photo.tracking.track_video` runs the face detector: no face in the
-    previous frame, ``every`` frames since the last detection, the box leaving the frame, its grey
-    content correlating below :data:`MIN_SIMILARITY` with the previous frame's, or a tracked fit
-    that is suspect (:meth:`lost`). Otherwise the landmarks are placed in the previous landmarks'
-    box, held still while it would move by at most :data:`HOLD` widths (docs/tracking.md).
+    previous frame (backing off while none is found, :meth:`scan_due`), ``every`` frames since the
+    last detection, the box leaving the frame, its grey content correlating below
+    :data:`MIN_SIMILARITY` with the previous frame's, or a tracked fit that is suspect
+    (:meth:`lost`). Otherwise the landmarks are placed in the previous landmarks' box, held still
+    while it would move by at most :data:`HOLD` widths (docs/tracking.md). ``fps``: the video's
+    frame rate (None: unknown), for :func:`lost_gap`.
     """
 
-    def __init__(self, every: int = DETECT_EVERY_DEFAULT):
+    def __init__(self, every: int = DETECT_EVERY_DEFAULT, fps: float | None = None):
         self.every = whole_number(every, "detect_every")
+        self.fps = fps
+        self.max_gap = lost_gap(self.every, fps)
+        self._misses, self._next_scan = 0, 0  # scans in a row that found no face; the next frame scanned
         self.reset()
+
+    def scan_due(self, index: int) -> bool:
+        """Whether frame ``index`` is looked at: always while a face is tracked; while none is
+        found, the first :data:`LOST_SCANS` frames, then gaps of 2, 4, ... up to ``max_gap``."""
+        return self.box is not None or index >= self._next_scan
+
+    def _missed(self, index: int) -> None:
+        """Frame ``index`` was scanned and no face found: schedule the next scan."""
+        self._misses += 1
+        gap = 1 if self._misses < LOST_SCANS else 2 ** (self._misses - LOST_SCANS + 1)
+        self._next_scan = index + min(gap, self.max_gap)
 
     def reset(self) -> None:
         """Forget the face (the next frame is detected)."""
@@ -255,8 +290,11 @@ class RedetectionPolicy:
     def record(self, index: int, image: np.ndarray, face: FaceFit | None, detected: bool) -> None:
         """Remember frame ``index``'s face (None: none); ``detected`` frames set the box-to-landmarks relation."""
         if face is None:
+            if detected:
+                self._missed(index)
             self.reset()
             return
+        self._misses, self._next_scan = 0, 0
         if detected or self._relation is None:
             lb = landmarks_box(face.landmarks)
             size = np.maximum(lb[2:] - lb[:2], 1e-9)

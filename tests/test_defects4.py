@@ -1,0 +1,131 @@
+"""Real-use defects fixed together: tracking's back-off while no face is found (RedetectionPolicy),
+the OpenFace rows only when asked, the camera saying whether it has a focal length, batch's
+error text as the CLI names the options, a landmark file without --image-size, OpenFace's
+landmark CSV."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from candidefit.fit.fitting import fit_landmarks
+from candidefit.io.landmarks import read_landmarks
+from candidefit.photo.detect import Detection, landmarks_box
+from candidefit.photo.pipeline import FaceFit
+from candidefit.photo.tracking import TrackOptions, track_video
+from candidefit.photo.warmstart import LOST_SCANS, RedetectionPolicy, lost_gap
+
+
+@pytest.fixture(scope="module")
+def ibug(shared_dir):
+    """image_0010's 68 annotated landmarks (a 1280×1024 photo)."""
+    return read_landmarks(shared_dir / "images" / "image_0010.pts")
+
+
+class _FaceWhenBright:
+    """A face (given landmarks) in bright frames only; ``detect`` calls recorded by frame."""
+
+    def __init__(self, landmarks):
+        self.landmarks = np.asarray(landmarks, dtype=float)
+        self.scanned: list[int] = []
+        self.frame = -1  # set by the test's on_frame: the frame being fitted is the next one
+
+    def detect(self, image):
+        self.scanned.append(self.frame + 1)
+        if image.mean() < 20:
+            return []
+        return [Detection(tuple(landmarks_box(self.landmarks)), self.landmarks, "ibug68", 1.0)]
+
+    def landmarks_in(self, image, box):
+        return Detection(tuple(box), self.landmarks, "ibug68", float("nan"))
+
+
+def _clip(path: Path, dark: int, bright: int, fps: float = 30.0) -> Path:
+    """``dark`` black frames then ``bright`` frames of seeded noise (1280×1024), MJPG at ``fps``."""
+    import cv2
+
+    noise = np.random.default_rng(1).integers(0, 256, (1024, 1280, 3), dtype=np.uint8)
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (1280, 1024))
+    for k in range(dark + bright):
+        vw.write(noise if k >= dark else np.zeros_like(noise))
+    vw.release()
+    return path
+
+
+def _track(clip: Path, det: _FaceWhenBright, out: Path, model, every: int = 30):
+    def seen(index, face):
+        det.frame = index
+    return track_video(clip, det, out, model=model, on_frame=seen,
+                       track=TrackOptions(write_video=False, detect_every=every, settle_frames=1))
+
+
+def test_faceless_frames_back_off_to_every_8th_and_the_rows_say_not_scanned(ibug, model, tmp_path):
+    """30 faceless frames at 30 fps, then a face: scanned on frames 0-3, then gaps 2, 4, 8, 8 (the
+    cap: 8 frames, 0.25 s); the face entering at frame 30 is found at 33 (3 frames late); the
+    frames not looked at have face_found and detected False and are counted in the summary."""
+    pytest.importorskip("cv2")
+    clip = _clip(tmp_path / "late.avi", 30, 10)
+    det = _FaceWhenBright(ibug)
+    res = _track(clip, det, tmp_path / "out", model)
+    assert det.scanned == [0, 1, 2, 3, 5, 9, 17, 25, 33]
+    first = next(r["frame"] for r in res.rows if r["face_found"])
+    assert first == 33 and res.n_found == 7
+    skipped = [r["frame"] for r in res.rows if not r["face_found"] and not r["detected"]]
+    assert skipped == [k for k in range(33) if k not in det.scanned]
+    assert res.n_not_scanned == 25 and res.summary()["frames_not_scanned"] == 25
+    assert res.summary()["frames_detected"] == 9
+    with open(tmp_path / "out" / "late_track.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == res.columns  # the column schema is the same
+    assert sum(r["face_found"] == "False" and r["detected"] == "False" for r in rows) == 25
+    # detect_every=1 scans every frame also while no face is found
+    det1 = _FaceWhenBright(ibug)
+    every1 = _track(clip, det1, tmp_path / "every1", model, every=1)
+    assert det1.scanned == list(range(40)) and every1.n_found == 10 and every1.n_not_scanned == 0
+
+
+def test_lost_gap_and_the_backoff_resets_when_a_face_is_found(ibug, model):
+    """The widest gap is 8 frames, 0.25 s at the frame rate and never more than detect_every; a
+    face found starts the count again (the next loss is scanned on every frame for LOST_SCANS)."""
+    assert [lost_gap(30, fps) for fps in (60.0, 30.0, 24.0, 10.0, 2.0, 0.0, None)] == [8, 8, 6, 2, 1, 8, 8]
+    assert lost_gap(3, 30.0) == 3 and lost_gap(1, None) == 1
+    image = np.zeros((1024, 1280, 3), np.uint8)
+    policy = RedetectionPolicy(30, fps=30.0)
+    face = fit_landmarks(ibug, model=model, image_size=(1280, 1024))
+    found = FaceFit(face, ibug, "ibug68", tuple(float(v) for v in landmarks_box(ibug)), 1.0, {"fit": 0.0})
+
+    def scanned(frames) -> list[int]:
+        done = []
+        for k in frames:
+            if policy.scan_due(k):  # scanned, no face found
+                done.append(k)
+                policy.record(k, image, None, detected=True)
+        return done
+
+    assert scanned(range(20)) == [0, 1, 2, 3, 5, 9, 17]
+    assert not policy.scan_due(24) and policy.scan_due(25)
+    policy.record(25, image, found, detected=True)  # a face: the count starts again
+    assert policy.scan_due(26)
+    assert scanned(range(26, 40)) == [26, 27, 28, 29, 31, 35] and LOST_SCANS == 4
+
+
+def test_openface_rows_only_when_asked(ibug, model, tmp_path, monkeypatch):
+    """Without openface no OpenFace row is built (openface_row never called, openface_table
+    empty, no CSV); with it one row per frame."""
+    pytest.importorskip("cv2")
+    import candidefit.photo.tracking as tracking
+
+    calls: list[int] = []
+    real = tracking.openface_row
+    monkeypatch.setattr(tracking, "openface_row", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    clip = _clip(tmp_path / "c.avi", 0, 4)
+    plain = _track(clip, _FaceWhenBright(ibug), tmp_path / "plain", model)
+    assert calls == [] and plain.openface_table == [] and "openface" not in plain.files
+    assert not (tmp_path / "plain" / "c_track.openface.csv").exists()
+    asked = track_video(clip, _FaceWhenBright(ibug), tmp_path / "of", model=model,
+                        track=TrackOptions(write_video=False, settle_frames=1, openface=True))
+    assert calls == [0, 1, 2, 3] and [r["frame"] for r in asked.openface_table] == [1, 2, 3, 4]
+    assert (tmp_path / "of" / "c_track.openface.csv").is_file()
