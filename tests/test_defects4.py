@@ -129,3 +129,24 @@ def test_openface_rows_only_when_asked(ibug, model, tmp_path, monkeypatch):
                         track=TrackOptions(write_video=False, settle_frames=1, openface=True))
     assert calls == [0, 1, 2, 3] and [r["frame"] for r in asked.openface_table] == [1, 2, 3, 4]
     assert (tmp_path / "of" / "c_track.openface.csv").is_file()
+
+
+def test_focal_checks_ask_the_camera_whether_it_uses_a_focal_length():
+    """focal_checks has no type switch: a camera saying ``uses_focal_length`` gets no "does not use
+    it" note, whatever its class; the three cameras say it (the pinhole only)."""
+    from candidefit.fit.checks import focal_checks
+    from candidefit.geometry.cameras import CAMERAS, WeakPerspectiveCamera
+
+    assert {k: c.uses_focal_length for k, c in CAMERAS.items()} == {"weak": False, "pinhole": True,
+                                                                   "projective": False}
+
+    class _FocalWeak(WeakPerspectiveCamera):
+        uses_focal_length = True
+
+    cam = WeakPerspectiveCamera(np.zeros(3), 1.0, np.zeros(2))
+    lm = np.zeros((2, 2))
+    (weak,) = focal_checks(1e12, cam, (640, 480), lm)
+    assert weak.message.endswith("; the weak camera does not use it (camera='pinhole' does)"), weak.message
+    mine = _FocalWeak(np.zeros(3), 1.0, np.zeros(2))
+    (used,) = focal_checks(1e12, mine, (640, 480), lm)
+    assert used.message.endswith("give focal_length in pixels, or none to estimate it"), used.message

@@ -173,7 +173,7 @@ def focal_checks(focal_length: float | None, camera, image_size, landmarks: np.n
     """``implausible_focal_length`` for a given ``focal_length`` (pixels; None: estimated) whose horizontal
     field of view ``2·atan(W / 2f)`` is outside :data:`FOV_RANGE_DEG`, ``W`` the width of ``image_size``
     (without one: four times the landmarks' width, as :func:`focal_bounds`); ``camera``: the fitted one
-    (one that is not a pinhole does not use it).
+    (said when it does not use the focal length: ``uses_focal_length`` False, or None).
 
     >>> [w.code for w in focal_checks(1e12, None, (640, 480), np.zeros((2, 2)))]
     ['implausible_focal_length']
@@ -182,14 +182,12 @@ def focal_checks(focal_length: float | None, camera, image_size, landmarks: np.n
     """
     if focal_length is None:
         return []
-    from candidefit.geometry.cameras import PinholeCamera
-
     width = float(image_size[0]) if image_size is not None else 4.0 * float(np.ptp(landmarks[:, 0]))
     lo, hi = (width / (2.0 * math.tan(math.radians(d) / 2.0)) for d in FOV_RANGE_DEG[::-1])
     if not width > 0 or lo <= focal_length <= hi:
         return []
     fov = math.degrees(2.0 * math.atan(width / (2.0 * focal_length)))
-    unused = "" if isinstance(camera, PinholeCamera) else (
+    unused = "" if camera is not None and camera.uses_focal_length else (
         f"; the {getattr(camera, 'kind', 'fitted')} camera does not use it (camera='pinhole' does)")
     return [FitWarning("implausible_focal_length", f"the focal length {focal_length:.4g} px is a horizontal field of "
                        f"view of {fov:.4g}° for the {width:.0f} px wide image (plausible: {FOV_RANGE_DEG[0]:g}° to "

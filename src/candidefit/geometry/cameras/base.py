@@ -27,7 +27,8 @@ class Camera(Protocol):
     Class attributes: ``kind`` (``"weak"``, ``"pinhole"``, ``"projective"``, the key of
     :data:`~candidefit.geometry.cameras.CAMERAS`), ``model_name`` (the ``"model"`` entry of
     :meth:`to_dict`), ``min_points`` (the correspondences :meth:`estimate` needs) and
-    ``needs_3d_points`` (whether :meth:`estimate` needs points off one plane: the DLT does).
+    ``needs_3d_points`` (whether :meth:`estimate` needs points off one plane: the DLT does) and
+    ``uses_focal_length`` (whether a given ``focal_length`` is the camera's: the pinhole's).
     A camera may add keyword-only parameters with defaults to :meth:`estimate` (the pinhole
     camera's intrinsics).
     """
@@ -36,6 +37,7 @@ class Camera(Protocol):
     model_name: ClassVar[str]
     min_points: ClassVar[int]
     needs_3d_points: ClassVar[bool]
+    uses_focal_length: ClassVar[bool]
 
     @property
     def matrix(self) -> np.ndarray: ...  # (3, 4)

@@ -56,6 +56,7 @@ class PinholeCamera(_Rotated):
     model_name: ClassVar[str] = "pinhole"
     min_points: ClassVar[int] = 4  # 6 when the focal length is estimated
     needs_3d_points: ClassVar[bool] = False
+    uses_focal_length: ClassVar[bool] = True
 
     rvec: np.ndarray
     t: np.ndarray

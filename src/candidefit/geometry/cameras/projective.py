@@ -63,6 +63,7 @@ class ProjectiveCamera(_CameraBase):
     model_name: ClassVar[str] = "projective"
     min_points: ClassVar[int] = 6
     needs_3d_points: ClassVar[bool] = True
+    uses_focal_length: ClassVar[bool] = False
 
     P: np.ndarray
 

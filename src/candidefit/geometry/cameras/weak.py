@@ -35,6 +35,7 @@ class WeakPerspectiveCamera(_Rotated):
     model_name: ClassVar[str] = "weak_perspective"
     min_points: ClassVar[int] = 4
     needs_3d_points: ClassVar[bool] = False
+    uses_focal_length: ClassVar[bool] = False
 
     rvec: np.ndarray
     scale: float
