@@ -150,3 +150,60 @@ def test_focal_checks_ask_the_camera_whether_it_uses_a_focal_length():
     mine = _FocalWeak(np.zeros(3), 1.0, np.zeros(2))
     (used,) = focal_checks(1e12, mine, (640, 480), lm)
     assert used.message.endswith("give focal_length in pixels, or none to estimate it"), used.message
+
+
+def _batch(capsys, *args) -> tuple[int, str]:
+    """``candidefit batch ARGS --no-progress`` in this process: the exit status and stderr."""
+    from candidefit.cli.app import main
+
+    rc = main(["batch", *map(str, args), "--no-progress"])
+    return rc, capsys.readouterr().err
+
+
+def test_batch_landmark_file_inside_a_folder_input_without_image_size_names_it(in_process, shared_dir, tmp_path,
+                                                                               capsys):
+    """``batch DIR DIR/a.pts`` without --image-size: a.pts is not dropped as "fitted once, as the
+    folder's" (the folder skips it): its own error names --image-size; with a photo to fit, a.pts
+    is an error row; with --image-size it is fitted once, as the folder's."""
+    folder = tmp_path / "DIR"
+    folder.mkdir()
+    (folder / "a.pts").write_bytes((shared_dir / "images" / "einstein.pts").read_bytes())
+    why = "no photo of the same name beside the landmark file, and no image size given"
+    rc, err = _batch(capsys, folder, folder / "a.pts", "-o", tmp_path / "out")
+    assert rc == 2 and "also in the folder input" not in err, err
+    assert err.rstrip().endswith(f"; {folder / 'a.pts'}: {why} (--image-size)"), err
+    photo = tmp_path / "p.png"
+    photo.write_bytes((shared_dir / "images" / "image_0010.png").read_bytes())
+    rc, err = _batch(capsys, photo, folder, folder / "a.pts", "-o", tmp_path / "mixed")
+    assert rc == 1 and f"candidefit: error: {folder / 'a.pts'}: {why} (--image-size)\n" in err, err
+    import candidefit.batch
+
+    df = candidefit.batch.read(tmp_path / "mixed")
+    assert df.loc[df.source == str(folder / "a.pts"), "error"].tolist() == [f"{folder / 'a.pts'}: {why} (image_size)"]
+    in_process.clear()
+    rc, err = _batch(capsys, folder, folder / "a.pts", "-o", tmp_path / "sized", "--image-size", 817, 1000)
+    assert rc == 0 and len(in_process) == 1, err
+    assert f"{folder / 'a.pts'}: also in the folder input {folder.resolve()}; fitted once, as the folder's" in err
+
+
+def test_batch_error_column_speaks_the_library_and_batch_md_says_why(in_process, shared_dir, tmp_path, capsys):
+    """The stored ``error`` names ``image_size`` where stderr and ``--json``'s ``failed`` name
+    ``--image-size`` (the CLI maps its own lines, :func:`cli_message`); docs/batch.md says why."""
+    import json
+
+    import candidefit.batch
+
+    lone = tmp_path / "b.pts"
+    lone.write_bytes((shared_dir / "images" / "einstein.pts").read_bytes())
+    photo = tmp_path / "p.png"
+    photo.write_bytes((shared_dir / "images" / "image_0010.png").read_bytes())
+    from candidefit.cli.app import main
+
+    rc = main(["batch", str(photo), str(lone), "-o", str(tmp_path / "out"), "--no-progress", "--json"])
+    out = capsys.readouterr()
+    (stored,) = candidefit.batch.read(tmp_path / "out").error.dropna().tolist()
+    assert rc == 1 and stored.endswith("(image_size)")
+    assert json.loads(out.out)["failed"] == [stored.replace("(image_size)", "(--image-size)")]
+    assert f"candidefit: error: {stored.replace('(image_size)', '(--image-size)')}" in out.err
+    doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
+    assert "the library's text (`image_size`; the CLI's lines say `--image-size`)" in doc

@@ -344,9 +344,10 @@ def _inside(path: str, folder: str) -> bool:
     return rel != "." and not rel.startswith("..") and not any(part.startswith(".") for part in Path(rel).parts)
 
 
-def _folder_holding(source: str, folders: list[str]) -> str | None:
+def _folder_holding(source: str, folders: list[str], sized: bool) -> str | None:
     """The folder input (real path) whose walk (:func:`_folder_files`) lists the photo, video or
-    folder ``source`` too, or None."""
+    folder ``source`` too and fits it, or None (also for a landmark file the folder skips: no photo
+    beside it and not ``sized``, an image size given)."""
     if not folders:
         return None
     from candidefit.photo.outputs import is_output_image  # as _folder_files: only with a folder input
@@ -355,6 +356,8 @@ def _folder_holding(source: str, folders: list[str]) -> str | None:
     if not (os.path.isdir(source) or is_video_name(name) or _is_landmark_name(name)
             or is_image_name(name) and not is_output_image(name)):
         return None
+    if _is_landmark_name(name) and not sized and _photo_beside(Path(source)) is None:
+        return None  # its folder skips it: planned alone, its error row says why
     real = os.path.realpath(source)
     return next((folder for folder in folders if _inside(real, folder)), None)
 
@@ -405,7 +408,7 @@ def plan_units(inputs: Iterable, config: BatchConfig, warn: Callable[[str], None
     units: list[WorkUnit] = []
     seen: set[str] = set()
     folders = [os.path.realpath(f) for f in folder_inputs(sources)]
-    held = {source: _folder_holding(source, folders) for source in sources}
+    held = {source: _folder_holding(source, folders, config.image_size is not None) for source in sources}
     groups = _landmark_groups([s for s in sources if held[s] is None], config)
     for source in sources:
         folder = held[source]
