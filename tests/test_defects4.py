@@ -207,3 +207,36 @@ def test_batch_error_column_speaks_the_library_and_batch_md_says_why(in_process,
     assert f"candidefit: error: {stored.replace('(image_size)', '(--image-size)')}" in out.err
     doc = (Path(__file__).parents[1] / "docs" / "batch.md").read_text(encoding="utf-8")
     assert "the library's text (`image_size`; the CLI's lines say `--image-size`)" in doc
+
+
+def test_openface_landmark_csv_reads_back_its_points(ibug, model, tmp_path, capsys):
+    """A one-row OpenFace CSV (as ``fit --openface`` writes it: ``x_0 … x_67, y_0 … y_67`` among its
+    714-or-fewer columns, ``", "`` between fields) is a landmark file: its 68 points, in order; the
+    3D ``X_0 …`` columns are not taken; several rows, a failed row or unpaired columns: one error
+    naming the file and line."""
+    from candidefit.errors import InputError
+    from candidefit.photo.outputs import openface_text
+    from candidefit.photo.pipeline import fit_image
+
+    fit = fit_image(None, landmarks=ibug, image_size=(1280, 1024), model=model)
+    text = openface_text(fit, model)
+    path = tmp_path / "face.openface.csv"
+    path.write_text(text, encoding="utf-8")
+    np.testing.assert_allclose(read_landmarks(path), ibug, atol=0.051)  # OpenFace's 1 decimal
+    header, row = text.splitlines()
+    names = header.split(", ")
+    assert names.index("x_0") > 5 and len(read_landmarks(path, n_points=68)) == 68
+    three_d = tmp_path / "3d.csv"  # OpenFace's 3D model points first: ignored
+    three_d.write_text(", ".join(["X_0", "Y_0", *names]) + "\n" + ", ".join(["9", "9", *row.split(", ")]) + "\n")
+    np.testing.assert_allclose(read_landmarks(three_d), read_landmarks(path))
+    bad = {"rows.csv": (text + row + "\n", r":3: 2 rows of x_0 … y_67: a landmark file holds one face \(keep one "
+                                           r"row\)"),
+           "failed.csv": (header + "\n" + row.replace(", 1, ", ", 0, ", 1) + "\n",
+                          r":2: success is 0: OpenFace found no face"),
+           "gap.csv": (header.replace(", y_67", "") + "\n" + row.rsplit(", ", 1)[0] + "\n",
+                       r":1: landmark CSV header: the x_K and y_K .* point 67 breaks it")}
+    for name, (content, message) in bad.items():
+        (tmp_path / name).write_text(content, encoding="utf-8")
+        with pytest.raises(InputError, match=message) as exc:
+            read_landmarks(tmp_path / name)
+        assert name in str(exc.value)

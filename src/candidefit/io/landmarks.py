@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +107,9 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
     first_ln, first = rows[0]
     first = [c.strip() for c in first]
     if not any(_is_number(c) for c in first):  # a header line (a row with a number in it is data)
+        pairs = _wide_columns(first, path, first_ln)
+        if pairs is not None:
+            return _read_wide(rows[1:], pairs, first, path, first_ln)
         sep = _other_separator(first)
         if sep:
             raise InputError(f"landmark CSV rows must be comma-separated, found numbers separated by {sep!r}: "
@@ -130,6 +134,39 @@ def _read_csv(text: str, path: Path) -> tuple[np.ndarray, list[int]]:
         if icol is not None:
             idx.append(_int_cell(cells[icol], "point index", path, ln))
     return _in_index_order(pts, lns, idx, path)
+
+
+def _wide_columns(names: list[str], path: Path, line: int) -> list[tuple[int, int]] | None:
+    """The (x, y) columns of each point in OpenFace's wide layout, a header with ``x_0 … x_{n−1}``
+    and ``y_0 … y_{n−1}`` (lower case: its ``X_0`` is a 3D point), or None without such columns."""
+    where = {c: k for k, c in enumerate(names)}
+    xs, ys = ({int(c[2:]) for c in names if re.fullmatch(rf"{a}_\d+", c)} for a in "xy")
+    if not xs and not ys:
+        return None
+    if xs != ys or xs != set(range(len(xs))):
+        odd = sorted(xs ^ ys) or sorted(xs - set(range(len(xs))))
+        raise InputError(f"landmark CSV header: the x_K and y_K columns (OpenFace's layout) must pair up from "
+                         f"x_0, y_0 without a gap, but point {odd[0]} breaks it", path, line)
+    return [(where[f"x_{k}"], where[f"y_{k}"]) for k in range(len(xs))]
+
+
+def _read_wide(rows: list, pairs: list[tuple[int, int]], header: list[str], path: Path,
+               line: int) -> tuple[np.ndarray, list[int]]:
+    """The points of the one data row of a wide (OpenFace) landmark CSV (``pairs``: each point's
+    x and y column); InputError for no row or several, or a row OpenFace marks ``success`` 0."""
+    if not rows:
+        raise InputError("landmark CSV has a header but no points", path, line)
+    if len(rows) > 1:
+        raise InputError(f"{len(rows)} rows of x_0 … y_{len(pairs) - 1}: a landmark file holds one face "
+                         "(keep one row)", path, rows[1][0])
+    ln, cells = rows[0]
+    cells = [c.strip() for c in cells]
+    if len(cells) != len(header):
+        raise InputError(f"expected {len(header)} columns like the header, found {len(cells)}", path, ln)
+    if "success" in header and cells[header.index("success")] == "0":
+        raise InputError("success is 0: OpenFace found no face in this row (its points are zeros)", path, ln)
+    pts = [_point(cells[x], cells[y], path, ln) for x, y in pairs]
+    return np.array(pts, dtype=np.float64).reshape(-1, 2), [ln] * len(pts)
 
 
 def _other_separator(cells: list[str]) -> str | None:
@@ -291,8 +328,9 @@ def _object_index(item: dict, k: int, path: Path, line: int) -> int | None:
 
 def read_landmarks(path, n_points: int | None = None) -> np.ndarray:
     r"""Read 2D landmarks (n, 2) in file (or index) order from a ``.pts`` (iBUG), ``.csv``
-    (``x,y`` or ``index,x,y``) or ``.json`` file (a list of ``[x, y]``, or an object with an
-    ``all_landmarks`` (a candidefit face's), ``landmarks`` or ``points`` list); formats in docs/landmarks.md.
+    (``x,y`` or ``index,x,y``; or one row of OpenFace's ``x_0 … x_67, y_0 … y_67``) or ``.json``
+    file (a list of ``[x, y]``, or an object with an ``all_landmarks`` (a candidefit face's),
+    ``landmarks`` or ``points`` list); formats in docs/landmarks.md and docs/formats.md.
 
     ``n_points``: if given, the file must hold exactly this many points. Raises InputError
     naming the file and line for anything malformed.
