@@ -87,3 +87,35 @@ def test_a_cached_colouring_is_a_fresh_networkx_colouring_of_the_graph():
         assert correlation_subsets(C, 0.3) == classes
         assert all(abs(C[i, j]) < 0.3 for U in classes for i in U for j in U if i < j)
 
+
+
+def test_a_rejected_warm_start_refits_a_custom_csv_scheme_by_the_scheme_itself(model, shared_dir, tmp_path):
+    """A detector whose detections are in a CSV scheme (README "Extending"): the cold refit after a
+    rejected warm start looked the scheme up by its name ('mine': not a built-in), so the track
+    failed at its first rejected frame; the faces now carry their scheme."""
+    from candidefit.fit.options import FitOptions
+    from candidefit.fit.scheme_csv import write_scheme_csv
+    from candidefit.fit.schemes import ibug68
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.detect import Detection, landmarks_box
+    from candidefit.photo.imaging import read_image
+    from candidefit.photo.warmstart import WarmStartGuard, fit_tracked_frame
+
+    csv = write_scheme_csv(ibug68(), tmp_path / "mine.csv")
+    pts = read_landmarks(shared_dir / "images" / "image_0010.pts")
+    image = read_image(shared_dir / "images" / "image_0010.png")
+
+    class Still:
+        def detect(self, image):
+            return [Detection(tuple(landmarks_box(pts)), pts, str(csv), 1.0)]
+
+    class Rejecting(WarmStartGuard):  # every warm start rejected: the cold refit runs
+        def rejection(self, face):
+            return "rejected by the test"
+
+    guard, options = Rejecting(), FitOptions()
+    first, _, _ = fit_tracked_frame(image, Still(), model, options, None, guard)
+    fit, warm, reason = fit_tracked_frame(image, Still(), model, options, first.faces[0].result, guard)
+    assert (warm, reason) == (False, "rejected by the test")
+    assert fit.faces[0].scheme.name == "mine" and fit.faces[0].to_dict()["scheme"] == "mine"
+    np.testing.assert_allclose(fit.faces[0].result.parameters.a, first.faces[0].result.parameters.a, atol=1e-9)

@@ -13,7 +13,7 @@ import numpy as np
 
 from candidefit.errors import InputError
 from candidefit.evaluation.protocol import folder_photos, provenance
-from candidefit.fit.schemes import get_scheme, ibug68, shared_vertex_points
+from candidefit.fit.schemes import LandmarkScheme, get_scheme, ibug68, shared_vertex_points
 from candidefit.io.landmarks import read_landmarks
 from candidefit.model.candide import CandideModel
 
@@ -33,7 +33,7 @@ def installed_detectors(names, warn, left_out: str = "detector {} left out") -> 
     return made
 
 
-def landmark_error(detected: np.ndarray, scheme: str, annotation: np.ndarray) -> dict[str, float]:
+def landmark_error(detected: np.ndarray, scheme: str | LandmarkScheme, annotation: np.ndarray) -> dict[str, float]:
     """``points`` (how many compared), ``median`` and ``mean`` distance of ``detected`` (in
     ``scheme``) to the iBUG-68 ``annotation`` at the iBUG-equivalent points, divided by the
     annotation's outer-eye-corner distance."""

@@ -191,7 +191,7 @@ def openface_confidence(face: FaceFit) -> float:
     score = face.confidence
     det = 1.0
     if score is not None and math.isfinite(score):
-        det = 1.0 / (1.0 + math.exp(-float(score))) if face.scheme == "ibug68" else float(score)
+        det = 1.0 / (1.0 + math.exp(-float(score))) if face.scheme.name == "ibug68" else float(score)
     value = fit * det
     return float(min(1.0, max(0.0, value))) if math.isfinite(value) else 0.0
 
@@ -213,7 +213,7 @@ def openface_row(model: CandideModel, columns: Sequence[str], frame: int, time_s
     tx, ty, tz = (float(v) * mm_per_unit(model) for v in pose.translation)
     out.update(confidence=openface_confidence(face), success=1, pose_Tx=tx, pose_Ty=ty, pose_Tz=tz, pose_Rx=rx,
                pose_Ry=ry, pose_Rz=rz)
-    if "x_0" in out and face.scheme == "ibug68":
+    if "x_0" in out and face.scheme.name == "ibug68":
         for i, (x, y) in enumerate(np.asarray(face.landmarks, dtype=float)[:68]):
             out[f"x_{i}"], out[f"y_{i}"] = float(x), float(y)
     _set_aus(out, model, face.result.parameters.a if animation is None else animation, None)

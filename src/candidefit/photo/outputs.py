@@ -190,7 +190,7 @@ def write_outputs(fit: ImageFit, out_dir: str | Path, name: str | None = None,
 
 def openface_text(fit: ImageFit, model: CandideModel) -> str:
     """OpenFace 2.0's CSV of a photo: one row per face (``face_id`` its index), or one failed row."""
-    columns = openface_columns(fit.faces[0].scheme if fit.faces else "ibug68")
+    columns = openface_columns(fit.faces[0].scheme.name if fit.faces else "ibug68")
     faces: list[FaceFit | None] = list(fit.faces) or [None]
     return openface_csv([openface_row(model, columns, 0, 0.0, f, face_id=k) for k, f in enumerate(faces)], columns)
 

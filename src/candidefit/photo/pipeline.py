@@ -37,18 +37,23 @@ __all__ = ["FaceFit", "FaceSearch", "FrameStart", "ImageFit", "fit_image"]
 
 @dataclass(frozen=True, eq=False)
 class FaceFit:
-    """One fitted face of an image: the result, all landmarks of ``scheme`` (pixels), the face
+    """One fitted face of an image: the result, all landmarks of ``scheme`` (pixels; a
+    :class:`LandmarkScheme`, or a scheme name or CSV path read by :func:`get_scheme`), the face
     box ``(x0, y0, x1, y1)``, the detector's score (None for given landmarks), the seconds per
     stage (None where not run separately) and the ``source``: ``'detector'``, ``'landmarks'``
     (given) or ``'tracker'`` (placed in the previous video frame's box)."""
 
     result: FitResult
     landmarks: np.ndarray = field(repr=False)
-    scheme: str
+    scheme: LandmarkScheme
     box: tuple[float, float, float, float]
     confidence: float | None
     timing: dict
     source: str = "detector"
+
+    def __post_init__(self):
+        object.__setattr__(self, "scheme", get_scheme(self.scheme))  # the scheme itself, not its name: a
+        # custom CSV scheme is fitted again (tracking's cold refit, one person's views) by what it is
 
     def to_dict(self) -> dict[str, Any]:
         """``FitResult.to_dict()`` plus ``box``, ``confidence``, ``scheme``, ``source``,
@@ -57,7 +62,7 @@ class FaceFit:
         d.update(to_jsonable({
             "box": list(self.box),
             "confidence": self.confidence,
-            "scheme": self.scheme,
+            "scheme": self.scheme.name,
             "source": self.source,
             "all_landmarks": self.landmarks,
             "timing": self.timing,
@@ -265,6 +270,6 @@ def fit_image(
                                     initial=start.initial if k == 0 else None, fixed_shape=start.fixed_shape)
         t_fit = time.perf_counter() - t
         fit_total += t_fit
-        faces.append(FaceFit(res, lm, sch.name, _float_box(box), conf, {**t_stage, "fit": t_fit}, src))
+        faces.append(FaceFit(res, lm, sch, _float_box(box), conf, {**t_stage, "fit": t_fit}, src))
     timing["fit"], timing["total"] = fit_total, time.perf_counter() - t0
     return ImageFit(source, img, size, tuple(faces), n_detected, timing, warned)

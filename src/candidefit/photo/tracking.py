@@ -413,7 +413,7 @@ class _FrameLoop:
             self.rejected.append((index, reason))
         animation = None
         if face is not None:
-            self.scheme = self.scheme or face.scheme
+            self.scheme = self.scheme or face.scheme.name
             self.guard.record(face)
             if self.fixed_shape is None:
                 self.views.append((index, face, (frame.shape[1], frame.shape[0])))

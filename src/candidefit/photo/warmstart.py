@@ -20,7 +20,6 @@ from candidefit.fit.fitter import Fitters
 from candidefit.fit.options import FitOptions
 from candidefit.fit.person import BAD_VIEW_CODES
 from candidefit.fit.result import FitParameters, FitResult
-from candidefit.fit.schemes import get_scheme
 from candidefit.model.candide import CandideModel
 from candidefit.photo.detect import landmarks_box
 from candidefit.photo.pipeline import FaceFit, FaceSearch, FrameStart, ImageFit, _float_box, fit_image
@@ -330,7 +329,7 @@ def _refit_cold(fit: ImageFit, model: CandideModel, options: FitOptions,
     """The image's first face fitted again from the neutral model (same landmarks, no detection)."""
     face = fit.faces[0]
     t = time.perf_counter()
-    res = fitters.fit_landmarks(face.landmarks, scheme=get_scheme(face.scheme, model), options=options,
+    res = fitters.fit_landmarks(face.landmarks, scheme=face.scheme, options=options,
                                 image_size=fit.image_size, fixed_shape=fixed_shape)
     t_fit = time.perf_counter() - t
     cold = replace(face, result=res, timing={**face.timing, "fit": face.timing["fit"] + t_fit})

@@ -101,7 +101,7 @@ def _image_entry(path: Path, doc: Mapping, image: int) -> Mapping:
     if not isinstance(entries, list) or not entries:
         raise InputError("the file holds no photo's result ('images' is empty or not a list)", path)
     if not -len(entries) <= image < len(entries):
-        raise InputError(f"image {image} asked for, but the file holds the results of {len(entries)} "
+        raise InputError(f"image {image} asked for, but the file holds the results of "
                          f"{counted(len(entries), 'photo')}", path, param="image")
     entry = entries[image]
     if not isinstance(entry, Mapping):
