@@ -119,3 +119,17 @@ def test_a_rejected_warm_start_refits_a_custom_csv_scheme_by_the_scheme_itself(m
     assert (warm, reason) == (False, "rejected by the test")
     assert fit.faces[0].scheme.name == "mine" and fit.faces[0].to_dict()["scheme"] == "mine"
     np.testing.assert_allclose(fit.faces[0].result.parameters.a, first.faces[0].result.parameters.a, atol=1e-9)
+
+
+def test_a_positional_image_size_and_a_fit_many_triple_get_messages_that_say_what_to_pass(model):
+    from candidefit.errors import InputError
+    from candidefit.fit.fitting import fit_landmarks
+
+    fitter = Fitter(model, "ibug68")
+    face = generate_faces(model, fitter.scheme, 1, seed=0)[0]
+    with pytest.raises(InputError, match=r"got tuple \(an image size is passed as image_size=\(width, height\)\)"):
+        fit_landmarks(face.landmarks, "ibug68", model, (640, 480))
+    with pytest.raises(InputError, match=r"^input 1: a tuple of 3; fit_many takes landmarks or \(landmarks, "
+                                         r"image_size\)") as err:
+        fitter.fit_many([face.landmarks, (face.landmarks, (640, 480), "ibug68")])
+    assert err.value.param == "batch"

@@ -91,6 +91,17 @@ def _check_landmarks(landmarks, scheme: LandmarkScheme) -> np.ndarray:
     return f_all
 
 
+def _fit_many_item(k: int, item) -> tuple:
+    """Item ``k`` of :meth:`Fitter.fit_many` as ``(landmarks, image_size)``; InputError for a tuple
+    of another length (a NumPy message otherwise: its tuple would be taken as the landmarks)."""
+    if not isinstance(item, tuple):
+        return item, None
+    if len(item) != 2:
+        raise InputError(f"input {k}: a tuple of {len(item)}; fit_many takes landmarks or (landmarks, image_size) "
+                         "(a scheme is the Fitter's)", param="batch")
+    return item
+
+
 def _check_not_one_face(batch) -> None:
     """InputError when ``batch`` of :meth:`Fitter.fit_many` is one face: an (M, 2) array or list of
     points (its rows would be taken as faces), or a ``(landmarks, image_size)`` pair."""
@@ -397,7 +408,7 @@ class Fitter:
         jobs = None if jobs is None else capped_jobs(jobs)
         self._pool = self._pool if self._pool is None or self._pool.running else None  # closed (context, error)
         pool = self._pool if self._pool is not None and jobs in (None, self._pool.jobs) else None
-        items = [item if isinstance(item, tuple) and len(item) == 2 else (item, None) for item in batch]
+        items = [_fit_many_item(k, item) for k, item in enumerate(batch)]
         if pool is not None:
             return self._collect(items, pool.map_chunks(_fit_one, items))
         n_jobs = jobs or 1

@@ -300,7 +300,8 @@ def merge_options(options: FitOptions | None = None, overrides: dict | None = No
     """
     kwargs = dict(overrides or {})
     if options is not None and not isinstance(options, FitOptions):
-        raise InputError(f"options must be a FitOptions, got {type(options).__name__}", param="options")
+        hint = " (an image size is passed as image_size=(width, height))" if isinstance(options, tuple) else ""
+        raise InputError(f"options must be a FitOptions, got {type(options).__name__}{hint}", param="options")
     known = {f.name for f in fields(FitOptions)}
     for k in kwargs:
         if k not in known:
