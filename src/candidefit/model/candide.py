@@ -6,7 +6,7 @@ import hashlib
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -217,18 +217,28 @@ def _plain(name: str, short_id: str) -> str:
     return name
 
 
+@lru_cache(maxsize=8)
+def _unit_keys(names: tuple[str, ...], ids: tuple[str, ...]) -> tuple[dict[str, int], dict[str, int]]:
+    """:func:`lookup_unit`'s keys of a model's units (cached by the names themselves): each short id's
+    and full name's normalised spelling without spaces (the first unit with it, ids before names),
+    and each name alone (:func:`_plain`) that only one unit has."""
+    exact: dict[str, int] = {}
+    for seq in (ids, names):
+        for i, n in enumerate(seq):
+            exact.setdefault(_norm(n).replace(" ", ""), i)
+    plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
+    return exact, {p: i for i, p in enumerate(plain) if plain.count(p) == 1}
+
+
 def lookup_unit(name, names, ids, what, path=None) -> int:
     """Index of the unit ``name`` (its short id such as ``AUV11`` / ``FAP 3``, its full name, or its
     name alone, ``Jaw drop``, where no other unit has it; case and spaces ignored) in ``ids`` or
     ``names``; InputError naming it (and ``path``) if none."""
     key = _norm(name)
-    for seq in (ids, names):
-        for i, n in enumerate(seq):
-            if _norm(n).replace(" ", "") == key.replace(" ", ""):
-                return i
-    plain = [_plain(n, i) for n, i in zip(names, ids, strict=True)] if len(ids) == len(names) else []
-    if plain.count(key) == 1:  # the name alone, of one unit only
-        return plain.index(key)
+    exact, plain = _unit_keys(tuple(names), tuple(ids))
+    found = exact.get(key.replace(" ", ""), plain.get(key))
+    if found is not None:
+        return found
     raise InputError(f"unknown {what} {name!r} (the model has {len(names)} {what}s"
                      + (f": {', '.join(ids[:6])}{', ...' if len(ids) > 6 else ''})" if ids else ")"), path)
 
