@@ -28,7 +28,10 @@ def main() -> None:
     ap.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT / "tests"))
-    from playwright.sync_api import sync_playwright
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sys.exit("view_track_bench.py needs Playwright: pip install -e '.[browser]' (README, 'extras')")
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.imaging import count_video_frames
