@@ -31,7 +31,8 @@ def main() -> None:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
-        sys.exit("view_track_bench.py needs Playwright: pip install -e '.[browser]' (and Chromium: apt-get install chromium)")
+        sys.exit("view_track_bench.py needs Playwright: pip install -e '.[browser]' "
+                 "(and Chromium: apt-get install chromium)")
 
     from candidefit.model.lookup import load_model
     from candidefit.photo.imaging import count_video_frames
