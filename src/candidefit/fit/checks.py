@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from candidefit.util.words import counted
+
 if TYPE_CHECKING:
     from candidefit.fit.procedures import FitState
 
@@ -275,7 +277,7 @@ def fold_checks(e_flip: int, prior: bool = True) -> list[FitWarning]:
     if e_flip <= 0:
         return []
     why = "a misplaced or duplicated landmark?" if prior else "the method has no fold prior (DLT-S-lambda has)"
-    return [FitWarning("mesh_folded", f"{e_flip} triangle{'s' if e_flip != 1 else ''} of the fitted mesh "
+    return [FitWarning("mesh_folded", f"{counted(e_flip, 'triangle')} of the fitted mesh "
                        f"turned by more than 90° (folded): {why}")]
 
 
