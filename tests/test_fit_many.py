@@ -87,7 +87,7 @@ def test_a_bad_face_is_its_error_and_the_workers_stay(model, faces):
         with pytest.raises(InputError) as exc:  # the first in input order, by its index
             fitter.fit_many(bad)
         assert str(exc.value) == ("input 20: 10 landmarks given, but the scheme 'ibug68' has 68 points (and 1 more "
-                                  "bad input(s))") and exc.value.param == "landmarks"
+                                  "failed input)") and exc.value.param == "landmarks"
         assert pool.running and _children() == set(pool.pids)
         assert len(fitter.fit_many(bad[:20])) == 20
         with pytest.raises(InputError, match="jobs must be"):
