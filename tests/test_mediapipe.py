@@ -148,7 +148,7 @@ def test_a_face_on_every_shared_photo(shared_dir, mp_detector, model):
             err = np.linalg.norm(d.landmarks[pm] - ann[pi], axis=1) / iod
             assert np.median(err) < 0.12, (name, np.median(err))
         fit = fit_image(img, mp_detector, model=model)
-        assert fit.faces[0].scheme == "mediapipe478" and fit.faces[0].result.diagnostics.e_flip == 0, name
+        assert fit.faces[0].scheme.name == "mediapipe478" and fit.faces[0].result.diagnostics.e_flip == 0, name
 
 
 def test_grey_bgra_and_bad_images(shared_dir, mp_detector):
