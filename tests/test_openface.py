@@ -174,9 +174,10 @@ def test_fit_openface_writes_the_header(model, shared_dir, tmp_path):
     assert main(["fit", "--landmarks", str(pts), "--image-size", "1280", "1024", "--openface"]) == 2
 
 
-def test_a_video_measures_each_au_from_its_own_median_frame(model):
-    """track's OpenFace rows: each AU's zero is the video's median frame (the person's neutral), so a
-    face whose expression holds reads 0 and a blink in it is present, whatever MUCT's zero is."""
+def test_a_video_measures_each_au_from_its_own_neutral_frames(model):
+    """track's OpenFace rows: each AU's zero is its 25th percentile over the video's frames (the
+    person's neutral), so a face whose expression holds reads 0 and a blink in it is present,
+    whatever MUCT's zero is."""
     held = np.zeros(model.n_animation_units)
     held[model.animation_unit_index("AUV6")] = 0.2  # a face whose lids rest lower than MUCT's median
     blink = held.copy()

@@ -33,6 +33,11 @@ OPENFACE_AUS_C = (1, 2, 4, 5, 6, 7, 9, 10, 12, 14, 15, 17, 20, 23, 25, 26, 28, 4
 BIOCULAR_WIDTH_MM = 90.0
 #: An AU's presence (``AUxx_c``): its intensity at least this (FACS "A", trace).
 PRESENT_FROM = 1.0
+#: A video's zero of each AU (:func:`video_neutral`): this percentile of its measure over the
+#: frames, i.e. each AU is taken to be absent on at least a quarter of them (as OpenFace 2.0 shifts
+#: each dynamic AU at a percentile of its own; the median read a clip that smiles and talks most
+#: of the time as neutral: docs/research/openface.md).
+NEUTRAL_PERCENTILE = 25.0
 
 #: How each AU's intensity is measured on the fitted mesh (docs/research/openface.md): the mean
 #: displacement by the expression (``A·a``, model units, model axes: x the face's left, y up)
@@ -136,9 +141,10 @@ def au_intensities(model: CandideModel, a: np.ndarray, neutral: np.ndarray | Non
 
 
 def video_neutral(model: CandideModel, actions: Sequence[np.ndarray | None]) -> np.ndarray | None:
-    """Each AU's zero in a video: the median of its measure over the frames with a face (``actions``
-    per frame, None: no face), the person's own neutral, as OpenFace 2.0's offline correction of
-    its dynamic models shifts each AU by the person's own level; None without a face.
+    """Each AU's zero in a video: the :data:`NEUTRAL_PERCENTILE` of its measure over the frames with
+    a face (``actions`` per frame, None: no face), the person's own neutral, as OpenFace 2.0's
+    offline correction of its dynamic models shifts each AU by the person's own level; None
+    without a face.
 
     >>> from candidefit.model.lookup import load_model
     >>> m = load_model()
@@ -148,7 +154,7 @@ def video_neutral(model: CandideModel, actions: Sequence[np.ndarray | None]) -> 
     (2.5, 0.0)
     """
     found = [a for a in actions if a is not None]
-    return np.median(au_measures(model, np.array(found)), axis=0) if found else None
+    return np.percentile(au_measures(model, np.array(found)), NEUTRAL_PERCENTILE, axis=0) if found else None
 
 
 def _set_aus(out: dict[str, Any], model: CandideModel, a: np.ndarray, neutral: np.ndarray | None) -> None:
