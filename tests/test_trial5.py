@@ -4,6 +4,7 @@ before its fix."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from candidefit.photo.openface import with_video_neutral
 
@@ -21,3 +22,32 @@ def test_a_clip_that_smiles_most_of_the_time_reads_its_smiles_and_parted_lips(mo
     assert [r["AU12_c"] for r in out] == [0] * 4 + [1] * 6
     assert [r["AU25_c"] for r in out] == [0] * 4 + [1] * 6
     assert all(r["AU12_r"] == 0.0 and r["AU25_r"] == 0.0 for r in out[:4])
+
+
+def test_a_face_moving_steadily_is_tracked_ahead_not_redetected_on_every_frame(shared_dir, model, tmp_path):
+    """A face panning by about a tenth of its box per frame: the box's content at the last box
+    correlates too little, at the box moved on as it last moved it matches, so the face is
+    tracked there (trial 5: 84 of 90 frames re-detected, 6.5 frames/s), its poses as steady as
+    detecting every frame."""
+    cv2 = pytest.importorskip("cv2")
+    pytest.importorskip("dlib")
+    from candidefit.photo.detect import DlibDetector
+    from candidefit.photo.tracking import TrackOptions, track_video
+    from videos import write_video
+
+    det = DlibDetector(upsample=0)
+    photo = cv2.imread(str(shared_dir / "images" / "obama.jpg"))
+    scale = min(200 / photo.shape[1], 250 / photo.shape[0])
+    small = cv2.resize(photo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)  # a face box ~50 px
+    frames = []
+    for k in range(16):  # 5 px a frame on a flat grey ground (trial 5's clip)
+        frame = np.full((480, 640, 3), 90, np.uint8)
+        frame[115:115 + small.shape[0], 5 * k:5 * k + small.shape[1]] = small
+        frames.append(frame)
+    clip = write_video(frames, tmp_path / "pan.avi")
+    res = track_video(clip, det, tmp_path / "n30", model=model, track=TrackOptions(write_video=False, detect_every=30))
+    every1 = track_video(clip, det, tmp_path / "n1", model=model, track=TrackOptions(write_video=False, detect_every=1))
+    assert res.n_found == every1.n_found == 16
+    assert sum(r["detected"] for r in res.rows) <= 3, [r["detected"] for r in res.rows]
+    yaw = np.array([[r["yaw_deg"] for r in t.rows] for t in (res, every1)])  # the face does not turn
+    assert np.std(yaw[0]) <= np.std(yaw[1]) + 0.3, yaw.std(axis=1)  # a ~50 px face: both jitter by about 1°

@@ -255,6 +255,7 @@ class RedetectionPolicy:
         self.box: tuple[float, float, float, float] | None = None
         self._relation: np.ndarray | None = None
         self._reference: np.ndarray | None = None
+        self._motion = np.zeros(4)  # the box's last move between frames with a face (px)
         self._errors: deque[float] = deque(maxlen=HISTORY)
 
     def tracking_box(self, index: int, image: np.ndarray) -> tuple[tuple[float, float, float, float] | None,
@@ -264,13 +265,15 @@ class RedetectionPolicy:
         if self.box is None or self._last_detection is None or index - self._last_detection >= self.every:
             return None, None
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = self.box
-        if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
-            return None, "box leaving the frame"
-        now = _patch(image, self.box)
-        if now is None or self._reference is None or float(now @ self._reference) < MIN_SIMILARITY:
-            return None, "box content changed"
-        return self.box, None
+        ahead = _float_box(np.asarray(self.box) + self._motion)  # moving on as it last moved
+        for box in dict.fromkeys((self.box, ahead)):  # still first; the same box once
+            x0, y0, x1, y1 = box
+            if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+                return None, "box leaving the frame"
+            now = _patch(image, box)
+            if now is not None and self._reference is not None and float(now @ self._reference) >= MIN_SIMILARITY:
+                return box, None
+        return None, "box content changed"
 
     def lost(self, face: FaceFit | None, rejected: str | None) -> str | None:
         """Why a tracked frame's fit is not trusted (``'no face'``, ``'warm start rejected'``, ``'fit
@@ -294,6 +297,7 @@ class RedetectionPolicy:
             self.reset()
             return
         self._misses, self._next_scan = 0, 0
+        before = self.box
         if detected or self._relation is None:
             lb = landmarks_box(face.landmarks)
             size = np.maximum(lb[2:] - lb[:2], 1e-9)
@@ -304,6 +308,7 @@ class RedetectionPolicy:
             box = np.asarray(self.face_box(face.landmarks))
             if self.box is None or np.abs(box - self.box).max() > HOLD * (self.box[2] - self.box[0]):
                 self.box = _float_box(box)
+        self._motion = np.zeros(4) if before is None else np.asarray(self.box) - np.asarray(before)
         self._reference = _patch(image, self.box)
         err = _relative_error(face)
         if err is not None:
