@@ -337,8 +337,8 @@ def test_variable_frame_rate_video_warns_that_the_overlay_has_a_constant_rate(an
     assert [r["time_s"] for r in res.rows] == pytest.approx([0, 0.033, 0.066, 0.099, 0.165, 0.231, 0.297])
     warned = [w for w in res.warnings if "variable frame rate" in w]
     assert warned == [f"{vfr}: the frame intervals vary from 33.0 to 66.0 ms (a variable frame rate): the overlay "
-                      f"video is written at a constant {_declared_fps(vfr):.3g} fps (the mean rate: "
-                      "20.2 fps), so it does not keep the frames' times; the table's time_s does"]
+                      f"video is written at the container's constant {_declared_fps(vfr):.3g} fps (the frames' mean "
+                      "rate is 20.2 fps), so it does not keep their times; the table's time_s does"]
     assert json.loads(Path(res.files["json"]).read_text())["warnings"] == res.warnings
     no_video = track_video(vfr, det, tmp_path / "nv", model=model, track=TrackOptions(write_video=False))
     cfr = track_video(_timed_clip(tmp_path / "cfr.mp4", [33] * 6), det, tmp_path / "cfr", model=model)

@@ -472,7 +472,8 @@ class _TrackJob(_Tally):
         for w in res.warnings:
             warning_line(w)
         if not res.complete:
-            written = (res.files["table"] + [res.files["json"]]) if res.files["json"] else []
+            extra = [res.files[k] for k in ("openface", "gltf") if res.files.get(k)]  # asked for, partial too
+            written = (res.files["table"] + extra + [res.files["json"]]) if res.files["json"] else []
             stderr_line(f"{video}: interrupted after {res.n_frames} frames; "
                         + (f"wrote {', '.join(written)} (complete: false)" if written else "nothing written"))
 

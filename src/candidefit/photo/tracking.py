@@ -284,8 +284,9 @@ def _warn_variable_rate(video: Path, times: list[float], fps: float) -> None:
         return
     mean = f"{len(dt) / (t[-1] - t[0]):.3g} fps" if t[-1] > t[0] else "unknown"
     warnings.warn(f"{video}: the frame intervals vary from {1e3 * dt.min():.1f} to {1e3 * dt.max():.1f} ms (a "
-                  f"variable frame rate): the overlay video is written at a constant {fps:.3g} fps (the mean rate: "
-                  f"{mean}), so it does not keep the frames' times; the table's time_s does", stacklevel=2)
+                  f"variable frame rate): the overlay video is written at the container's constant {fps:.3g} fps "
+                  f"(the frames' mean rate is {mean}), so it does not keep their times; the table's time_s does",
+                  stacklevel=2)
 
 
 def _check_identity(identity, model: CandideModel):
