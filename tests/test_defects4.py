@@ -90,6 +90,7 @@ def test_faceless_frames_back_off_to_every_8th_and_the_rows_say_not_scanned(ibug
 def test_lost_gap_and_the_backoff_resets_when_a_face_is_found(ibug, model):
     """The widest gap is 8 frames, 0.25 s at the frame rate and never more than detect_every; a
     face found starts the count again (the next loss is scanned on every frame for LOST_SCANS)."""
+    pytest.importorskip("cv2")  # the box content (a grey patch of the frame)
     assert [lost_gap(30, fps) for fps in (60.0, 30.0, 24.0, 10.0, 2.0, 0.0, None)] == [8, 8, 6, 2, 1, 8, 8]
     assert lost_gap(3, 30.0) == 3 and lost_gap(1, None) == 1
     image = np.zeros((1024, 1280, 3), np.uint8)

@@ -93,6 +93,7 @@ def test_a_rejected_warm_start_refits_a_custom_csv_scheme_by_the_scheme_itself(m
     """A detector whose detections are in a CSV scheme (README "Extending"): the cold refit after a
     rejected warm start looked the scheme up by its name ('mine': not a built-in), so the track
     failed at its first rejected frame; the faces now carry their scheme."""
+    pytest.importorskip("cv2")
     from candidefit.fit.options import FitOptions
     from candidefit.fit.scheme_csv import write_scheme_csv
     from candidefit.fit.schemes import ibug68
