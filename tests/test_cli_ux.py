@@ -94,7 +94,7 @@ def test_photo_path_is_stored_absolute_and_view_finds_it_from_elsewhere(small_ph
     monkeypatch.chdir(elsewhere)
     pytest.importorskip("cv2")
     code, out, err = _run(capsys, ["view", work / "out" / "face.json", "-o", "page.html"])
-    assert code == 0 and "was not found" not in err and out == "wrote page.html (1 frame(s), photo)\n", err
+    assert code == 0 and "was not found" not in err and out == "wrote page.html (1 frame, photo)\n", err
 
 
 def test_fit_json_on_stdout_has_the_keys_of_the_written_file(small_photo, tmp_path, capsys):
@@ -601,7 +601,7 @@ def test_view_of_a_track_says_video_frame_on_stdout(small_photo, tmp_path, capsy
     code, _, err = _run(capsys, ["track", clip, "-o", tmp_path, "--method", "A6-WP", "--no-video", "--no-progress"])
     assert code == 0, err
     code, out, err = _run(capsys, ["view", tmp_path / "clip_track.csv", "-o", tmp_path / "t.html"])
-    assert code == 0 and err == "" and out == f"wrote {tmp_path / 't.html'} (2 frame(s), video frame)\n"
+    assert code == 0 and err == "" and out == f"wrote {tmp_path / 't.html'} (2 frames, video frame)\n"
 
 
 def test_info_and_model_path_show_the_same_model_file(model_path, tmp_path, capsys, monkeypatch):

@@ -535,7 +535,7 @@ def test_non_utf8_paths_do_not_crash(small_photo, fast_detector, tmp_path):
     check_set(out / "face.json")
     assert "\\xff" in (out / f"{BAD}.json").read_text().replace("\\udcff", "\\xff")  # escaped in JSON
     r = run_cli(["fit", photo, "-o", out, "--method", "A6-WP"], tmp_path)  # the human lines
-    assert r.status == 0 and "caf\\xff.png: 1 of 1 face(s)" in r.stdout, r.stderr
+    assert r.status == 0 and "caf\\xff.png: 1 of 1 face" in r.stdout, r.stderr
     r = run_cli(["track", d / f"{BAD}.avi", "-o", out, "--method", "A6-WP", "--camera", "weak",
                  "--no-progress"], tmp_path)
     assert r.status == 0, r.stderr

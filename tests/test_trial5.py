@@ -51,3 +51,21 @@ def test_a_face_moving_steadily_is_tracked_ahead_not_redetected_on_every_frame(s
     assert sum(r["detected"] for r in res.rows) <= 3, [r["detected"] for r in res.rows]
     yaw = np.array([[r["yaw_deg"] for r in t.rows] for t in (res, every1)])  # the face does not turn
     assert np.std(yaw[0]) <= np.std(yaw[1]) + 0.3, yaw.std(axis=1)  # a ~50 px face: both jitter by about 1°
+
+
+def test_view_output_is_a_folder_or_an_html_name(shared_dir, model, model_path, tmp_path, capsys):
+    """``view -o FOLDER`` writes FOLDER/SOURCE.html; ``-o NAME`` without .html is refused, exit 2, and
+    writes nothing (trial 5: ``-o myview`` wrote an extension-less HTML file)."""
+    from candidefit.cli.app import main
+    from view_inputs import write_result
+
+    src = write_result(shared_dir, model, tmp_path)
+    folder = tmp_path / "pages"
+    folder.mkdir()
+    assert main(["view", str(src), "-o", str(folder), "--model", str(model_path)]) == 0
+    assert [p.name for p in folder.iterdir()] == ["einstein.html"]
+    assert "(1 frame" in capsys.readouterr().out
+    for name in ("myview", "page.png"):
+        assert main(["view", str(src), "-o", str(tmp_path / name), "--model", str(model_path)]) == 2
+        assert "give a name ending in .html" in capsys.readouterr().err
+        assert not (tmp_path / name).exists()

@@ -159,6 +159,6 @@ def test_view_warns_of_a_background_of_another_size(shared_dir, tmp_path, capsys
     result = tmp_path / "fit" / "einstein.json"
     cv2.imwrite(str(tmp_path / "onepx.png"), np.zeros((1, 1, 3), np.uint8))
     assert _run(capsys, ["view", result, "--background", tmp_path / "onepx.png", "-o", tmp_path / "a.html"]) == (
-        0, f"wrote {tmp_path / 'a.html'} (1 frame(s), photo)\n", f"candidefit: warning: {result}: the background is "
+        0, f"wrote {tmp_path / 'a.html'} (1 frame, photo)\n", f"candidefit: warning: {result}: the background is "
         "1x1 pixels, the fit's image 817x1024: the mesh does not line up with it\n")
     assert _run(capsys, ["view", result, "--background", photo, "-o", tmp_path / "b.html"])[2] == ""  # its own size

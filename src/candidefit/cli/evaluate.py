@@ -277,8 +277,8 @@ def _print_aflw(summary: dict) -> None:
         con.print(table(photo_title(photos), *photo_table(photos)))
     if summary["skipped"]:
         con.print(f"[yellow]{summary['skipped']} rows skipped[/yellow] (see the warnings)")
-    con.print(f"{counted(summary['faces'], 'face')} × {len(summary['landmarks'])} landmark set(s) in "
-              f"{summary['wall_time_s']:.1f} s with {summary['jobs']} job(s)")
+    con.print(f"{counted(summary['faces'], 'face')} × {counted(len(summary['landmarks']), 'landmark set')} in "
+              f"{summary['wall_time_s']:.1f} s with {counted(summary['jobs'], 'job')}")
 
 
 def _print_summary(s: dict) -> None:
@@ -307,7 +307,7 @@ def _print_summary(s: dict) -> None:
     if s["failed"]:
         con.print(f"[red]{s['failed']} of {s['fits']} fits failed[/red]")
     faces = f" of {counted(s['faces'], 'face')}" if s["data"] == "muct" else ""
-    jobs = f" with {s['jobs']} job(s)" if s["data"] == "muct" else ""
+    jobs = f" with {counted(s['jobs'], 'job')}" if s["data"] == "muct" else ""
     con.print(f"{s['fits']} fits{faces} in {s['wall_time_s']:.1f} s{jobs}")
 
 

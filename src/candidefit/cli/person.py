@@ -9,6 +9,7 @@ from pathlib import Path
 
 from candidefit.cli.common import printable, stdout_line, warning_line
 from candidefit.errors import InputError
+from candidefit.util.words import counted
 
 __all__ = ["check_same_person", "shared_shape", "parse_identity"]
 
@@ -169,4 +170,4 @@ def hold_shared_shape(job, photos: list[Path], fit_kw: dict, model, text: bool) 
     held = None if person is None or len(person["used"]) < 2 else np.array(list(person["shape"].values()))
     fit_kw["start"] = FrameStart(fixed_shape=held)
     if person is not None and text:
-        stdout_line(f"same person: one shape from {len(person['used'])} of {person['photos']} photo(s)")
+        stdout_line(f"same person: one shape from {len(person['used'])} of {counted(person['photos'], 'photo')}")

@@ -55,6 +55,7 @@ from candidefit.errors import CandidefitError, FitError, InputError
 from candidefit.util.files import repeated_inputs, unique_inputs
 from candidefit.util.paths import stored_path
 from candidefit.util.signals import signal_of
+from candidefit.util.words import counted
 
 __all__ = ["fit", "track", "demo", "find_demo_images", "DEMO_IMAGES"]
 
@@ -320,7 +321,7 @@ class _PhotoJob(_Tally):
             if not self.text:
                 continue
             what = (f"{len(res.faces)} face fitted to the given landmarks" if res.n_detected is None
-                    else f"{len(res.faces)} of {res.n_detected} face(s) fitted")
+                    else f"{len(res.faces)} of {counted(res.n_detected, 'face')} fitted")
             stdout_line(f"{sources[k]}: {what} in {res.timing['total']:.2f} s")  # the faces, the files written
             for j, face in enumerate(res.faces):
                 stdout_line(_face_line(j, face))

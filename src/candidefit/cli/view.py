@@ -8,14 +8,15 @@ from pathlib import Path
 import typer
 
 from candidefit.cli.common import ModelOpt, output_folder, stderr_line, stdout_line, warning_line
+from candidefit.util.words import counted
 
 __all__ = ["view"]
 
 
 def view(
     source: Path = typer.Argument(..., help="A result NAME.json (fit) or a NAME_track.csv or .parquet (track)."),
-    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file (default: SOURCE with the suffix "
-                                       ".html)."),
+    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file, or a folder for it (default: "
+                                       "SOURCE with the suffix .html)."),
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
     face: int = typer.Option(0, "--face", min=0, help="Which face of a photo result (0: the picked face)."),
@@ -29,6 +30,7 @@ def view(
     The page shows the mesh over the photo and alone, with unit sliders and the frames of a track."""
     from contextlib import nullcontext
 
+    from candidefit.errors import InputError
     from candidefit.model.lookup import load_model
     from candidefit.util.atomic import write_file
     from candidefit.view.page import check_page_target, render_page
@@ -36,8 +38,10 @@ def view(
     from candidefit.view.serve import PageServer
 
     check_viewable(source)  # a file view reads (its suffix), then a page that replaces no input and no other file
-    out = output if output is not None else source.with_suffix(".html")
+    out = _page_path(source, output)
     check_page_target(out, {"source": source, "background": background})
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise InputError("--output: the page is HTML: give a name ending in .html, or a folder", out)
     m = load_model(model)
     scene = load_scene(source, m, face=face, background=background, image=image)
     for note in scene.notes:
@@ -48,9 +52,16 @@ def view(
         with output_folder(out.parent):  # a page that cannot be written leaves no new empty folder
             write_file(out, html)
         under = "" if scene.background is None else ", video frame" if scene.background.video_frame else ", photo"
-        stdout_line(f"wrote {out} ({len(scene.frames)} frame(s){under})")  # on stdout, as fit and track
+        stdout_line(f"wrote {out} ({counted(len(scene.frames), 'frame')}{under})")  # on stdout, as fit and track
         if server is not None:
             _serve(server, out)
+
+
+def _page_path(source: Path, output: Path | None) -> Path:
+    """The page's file: SOURCE.html, the same name in a folder given as ``-o``, or ``-o``."""
+    if output is None or output.is_dir():
+        return (output or source.parent) / source.with_suffix(".html").name
+    return output
 
 
 def _serve(server, out: Path) -> None:

@@ -176,8 +176,8 @@ def _protocol_lines(summary: dict) -> list[str]:
              "- each rotation converted to AFLW's matrix (`R_aflw = diag(1, −1, −1) · R_camera`, "
              "candidefit.evaluation.aflw_data) and compared there: angle errors of AFLW's own Euler triple "
              "(wrapped), geodesic error between the matrices",
-             f"- wall time {summary.get('wall_time_s', float('nan')):.0f} s with {summary['jobs']} job(s); CPU ms per "
-             "face is the median CPU time of fit + pose (eos: its fit; solvePnP: its calls)"]
+             f"- wall time {summary.get('wall_time_s', float('nan')):.0f} s with {counted(summary['jobs'], 'job')}; "
+             "CPU ms per face is the median CPU time of fit + pose (eos: its fit; solvePnP: its calls)"]
     return lines + [f"- warning: {w}" for w in summary.get("warnings") or []]
 
 

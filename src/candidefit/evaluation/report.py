@@ -346,7 +346,7 @@ def _protocol(summary: dict) -> str:
     for w in summary.get("warnings") or []:
         lines.append(f"- warning: {w}")
     lines.append(f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
-                 f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)")
+                 f"{summary.get('wall_time_s', float('nan')):.1f} s with {counted(summary['jobs'], 'job')}")
     return "\n".join(lines)
 
 
@@ -577,7 +577,7 @@ def muct_markdown_report(summary: dict, plots: dict[str, str] | None = None, com
               f"- λ_t = {summary['lambda_t']:g}, λ_c = {summary['lambda_c']:g} (the current defaults)",
               f"- paper protocol: {pp['selection']}",
               f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
-              f"{summary.get('wall_time_s', float('nan')):.1f} s with {summary['jobs']} job(s)"
+              f"{summary.get('wall_time_s', float('nan')):.1f} s with {counted(summary['jobs'], 'job')}"
               + _load_line(summary)]
     parts += [f"- skipped: {w}" for w in summary["skipped_rows"]]
     parts.append("")

@@ -23,6 +23,7 @@ from candidefit.io import mesh as mesh_io
 from candidefit.model.candide import CandideModel, lookup_unit
 from candidefit.util.atomic import write_file
 from candidefit.util.jsonable import to_jsonable
+from candidefit.util.words import counted
 
 __all__ = ["FitResult", "FitParameters", "FitDiagnostics", "FitMesh", "FitPose", "FitWarning", "MESH_FRAMES",
            "check_same_model", "to_jsonable"]
@@ -368,7 +369,7 @@ def _face_dict(d: Any, face: int | None) -> Mapping:
     if face is None and n > 1:
         raise InputError(f"the result has {n} faces: say which with face=0 to {n - 1}", param="face")
     if not -n <= (face or 0) < n:
-        raise InputError(f"face {face or 0} asked for, but the result has {n} face(s)", param="face")
+        raise InputError(f"face {face or 0} asked for, but the result has {counted(n, 'face')}", param="face")
     return faces[face or 0]
 
 
