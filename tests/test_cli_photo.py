@@ -78,7 +78,7 @@ def test_fit_photo_json_and_files(small_photo, tmp_path):
 def test_fit_human_output(small_photo, tmp_path):
     r = Run(["fit", small_photo, "-o", tmp_path, "--method", "A6-WP"])
     assert r.code == 0
-    assert "1 of 1 face(s)" in r.stdout and "face_overlay.png" in r.stdout
+    assert "1 of 1 face fitted" in r.stdout and "face_overlay.png" in r.stdout
 
 
 def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
@@ -94,7 +94,7 @@ def test_fit_several_inputs_with_bad_ones(small_photo, bad_inputs, tmp_path):
     out.write_text(r.stdout, encoding="utf-8")
     page = Run(["view", out, "--image", "1", "-o", tmp_path / "page.html"])
     assert page.code == 0 and (tmp_path / "page.html").stat().st_size > 10_000, page.stderr
-    assert page.stdout.splitlines()[-1].startswith(f"wrote {tmp_path / 'page.html'} (1 frame(s), photo)")
+    assert page.stdout.splitlines()[-1].startswith(f"wrote {tmp_path / 'page.html'} (1 frame, photo)")
     for k, expected in (("4", f"{out}: --image 4 asked for, but the file holds the results of 4 photos"),
                         ("0", f"{out}: photo 0 ({bad_inputs['text']}) was not fitted: ")):
         bad = Run(["view", out, "--image", k, "-o", tmp_path / "bad.html"])

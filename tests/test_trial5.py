@@ -69,3 +69,42 @@ def test_view_output_is_a_folder_or_an_html_name(shared_dir, model, model_path, 
         assert main(["view", str(src), "-o", str(tmp_path / name), "--model", str(model_path)]) == 2
         assert "give a name ending in .html" in capsys.readouterr().err
         assert not (tmp_path / name).exists()
+
+
+def test_smoothed_actions_carry_smoothed_standard_errors(shared_dir, model, tmp_path):
+    """``--smooth α``: a unit's ``_se`` is its SEs smoothed as its values are (the SD of a weighted
+    mean is at most the weighted mean of the SDs, whatever the frames' correlation); trial 5: the
+    values were smoothed and the SEs were each frame's own."""
+    pytest.importorskip("cv2")
+    from candidefit.io.landmarks import read_landmarks
+    from candidefit.photo.detect import landmarks_box
+    from candidefit.photo.rows import se_columns
+    from candidefit.photo.tracking import TrackOptions, track_video
+    from videos import write_video
+
+    base = read_landmarks(shared_dir / "images" / "image_0010.pts")
+
+    class Jittered:  # the landmarks moved by noise seeded by the frame's grey level
+        def detect(self, image):
+            from candidefit.photo.detect import Detection
+
+            lm = base + np.random.default_rng(int(image[0, 0, 0])).normal(0, 2.0, base.shape)
+            return [Detection(tuple(landmarks_box(lm)), lm, "ibug68", 1.0)]
+
+    clip = write_video([np.zeros((1024, 1280, 3), np.uint8) + 40 * k for k in range(5)], tmp_path / "clip.avi")
+    units = se_columns(model)[model.n_shape_units:]
+
+    def table(smooth):
+        res = track_video(clip, Jittered(), tmp_path / f"out{smooth}", model=model,
+                          track=TrackOptions(write_video=False, settle_frames=1, smooth=smooth))
+        return np.array([[r[c] for c in units] for r in res.rows]), np.array([r["animation:" + n]
+                        for r in res.rows for n in model.animation_unit_names]).reshape(5, -1)
+
+    (se, a), (se_s, a_s) = table(None), table(0.5)
+    ema, ema_a = se[0].copy(), a[0].copy()
+    for t in range(1, 5):
+        ema = np.where(np.isnan(ema), se[t], 0.5 * se[t] + 0.5 * ema)
+        ema_a = 0.5 * a[t] + 0.5 * ema_a
+        np.testing.assert_allclose(a_s[t], ema_a, atol=1e-9)  # the fits are the same: only smoothed
+        np.testing.assert_allclose(se_s[t], ema, atol=1e-9, equal_nan=True)
+    assert np.nanmax(np.abs(se_s[1:] - se[1:])) > 1e-4  # the frames' SEs differ: the smoothing shows

@@ -331,7 +331,7 @@ class _PhotoJob(_Tally):
                                                                     o.get("openface"), o["overlay"], o["json"]] if p))
 
 
-@interruptible("a video interrupted while tracking keeps its frames done as NAME_track.partial.csv")
+@interruptible("a video in progress keeps its frames done, in the files the line above names (no line: none began)")
 @output_kept_only_if_written
 @shared_options()
 def track(

@@ -30,7 +30,7 @@ from candidefit.photo.imaging import VideoOverlayWriter, draw_overlay, is_image_
 from candidefit.photo.openface import openface_columns, openface_csv, openface_row, with_video_neutral
 from candidefit.photo.outputs import _owned_by, check_output_dir, output_name, write_set_file
 from candidefit.photo.pipeline import FaceFit, FrameStart, ImageFit, checked_detector
-from candidefit.photo.rows import frame_row, frame_warnings, table_columns
+from candidefit.photo.rows import frame_row, frame_warnings, se_columns, table_columns
 from candidefit.photo.warmstart import (
     DETECT_EVERY_DEFAULT,
     FOCAL_FRAMES,
@@ -412,23 +412,37 @@ class _FrameLoop:
         self.previous = face.result if face is not None else None
         if reason is not None:
             self.rejected.append((index, reason))
-        animation = None
+        animation = animation_se = None
         if face is not None:
             self.scheme = self.scheme or face.scheme.name
             self.guard.record(face)
             if self.fixed_shape is None:
                 self.views.append((index, face, (frame.shape[1], frame.shape[0])))
-            animation = self.smoother(face.result.parameters.a) if self.smoother is not None else None
+            animation, animation_se = self._smoothed(face.result.parameters)
         else:
             self.guard.reset()
             if self.smoother is not None:
                 self.smoother.reset()
         self.rows.append(frame_row(self.model, index, t_s, face, animation,
                                    shape_fixed=self.fixed_shape is not None, warm_start=warm, detected=detected))
+        if animation_se is not None:
+            self.rows[-1].update(zip(se_columns(self.model)[self.model.n_shape_units:], animation_se.tolist(),
+                                     strict=True))
         if self.openface_columns:  # only for the OpenFace CSV asked for (about 3% of a frame's time)
             self.openface.append(openface_row(self.model, self.openface_columns, index, t_s, face, animation=animation))
             self.actions.append(None if face is None else face.result.parameters.a if animation is None else animation)
         return face, animation
+
+    def _smoothed(self, parameters) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The smoothed actions and their standard errors (None, None: not smoothed). The SEs are
+        smoothed as the actions are: the SD of a weighted mean is at most the weighted mean of the
+        SDs, whatever the frames' correlation, so that bound is what the ``_se`` columns give."""
+        if self.smoother is None:
+            return None, None
+        n = self.model.n_animation_units
+        se = parameters.se[-n:] if parameters.se is not None else np.full(n, np.nan)
+        both = self.smoother(np.concatenate([parameters.a, se]))
+        return both[:n], both[n:]
 
     def settings(self) -> dict[str, Any]:
         """What ``NAME_track.json`` records of how the video was tracked: the ``detector`` (its

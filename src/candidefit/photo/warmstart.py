@@ -32,11 +32,11 @@ __all__ = ["ExponentialSmoother", "WarmStart", "WarmStartGuard", "RedetectionPol
 
 class ExponentialSmoother:
     """Causal exponential smoothing ``y_t = α·x_t + (1 − α)·y_{t−1}``, α in (0, 1] (1: none);
-    ``reset()`` after a frame without a face.
+    an entry NaN so far starts at its first value; ``reset()`` after a frame without a face.
 
     >>> s = ExponentialSmoother(0.5)
-    >>> s(np.array([2.0])), s(np.array([0.0]))
-    (array([2.]), array([1.]))
+    >>> s(np.array([2.0, np.nan])), s(np.array([0.0, 4.0]))
+    (array([ 2., nan]), array([1., 4.]))
     """
 
     def __init__(self, alpha: float):
@@ -47,7 +47,10 @@ class ExponentialSmoother:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
-        self.state = x.copy() if self.state is None else self.alpha * x + (1.0 - self.alpha) * self.state
+        if self.state is None:
+            self.state = x.copy()
+        else:
+            self.state = np.where(np.isnan(self.state), x, self.alpha * x + (1.0 - self.alpha) * self.state)
         return self.state.copy()
 
     def reset(self) -> None:
