@@ -101,6 +101,10 @@ def test_trimesh_loads_the_base_mesh(fitted, model):
     assert mesh.vertices.shape == (113, 3) and mesh.faces.shape == (184, 3)
     np.testing.assert_array_equal(mesh.faces, read_glb(data).triangles)
     assert (mesh.face_normals[:, 2] > 0).mean() > 0.8  # outwards: the face looks along +z (model coordinates)
+    # TEXCOORD_0: where each vertex projects in the photo, as the OBJ/GLB mesh files have it (trial 6: none)
+    np.testing.assert_allclose(mesh.visual.uv, fitted.to_trimesh().visual.uv, atol=1e-6)
+    px = mesh.visual.uv * [1280, -1024] + [-0.5, 1024 - 0.5]  # trimesh's uv: origin bottom left
+    np.testing.assert_allclose(px, fitted.camera.project(fitted.mesh.v_hat), atol=1e-3)
 
 
 @needs_pygltflib

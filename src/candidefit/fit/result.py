@@ -292,7 +292,8 @@ class FitResult:
         g = self.diagnostics
         return gltf.glb_bytes(model, p.s, p.a, None if cam is None else gltf.HeadPose(cam.R, cam.t),
                               extras={"method": self.method, "e_flip": int(g.e_flip),
-                                      "reprojection_rmse_px": float(g.reprojection_rmse_px)}, view=view)
+                                      "reprojection_rmse_px": float(g.reprojection_rmse_px)}, view=view,
+                              uv=self._mesh_arrays("y-up")[2] * [1.0, -1.0] + [0.0, 1.0])  # glTF's v runs down
 
     # --- JSON ---------------------------------------------------------------------------------
     def to_dict(self) -> dict:

@@ -112,7 +112,7 @@ class _Blob:
         self.views.append(self.lib.BufferView(buffer=0, byteOffset=len(self.data), byteLength=arr.nbytes,
                                               target=target))
         self.data.extend(arr.tobytes())
-        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[accessor_type]
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[accessor_type]
         flat = arr.reshape(-1, width)
         acc = self.lib.Accessor(bufferView=len(self.views) - 1, componentType=component, count=flat.shape[0],
                                 type=accessor_type)
@@ -131,10 +131,11 @@ def _continuous_quaternions(quats: np.ndarray) -> np.ndarray:
 
 def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | None = None,
               track: MorphAnimation | None = None, extras: Mapping[str, Any] | None = None,
-              view: PhotoView | None = None) -> bytes:
+              view: PhotoView | None = None, uv: Any = None) -> bytes:
     """The ``.glb`` of a face: base ``v̄ + S·s``, the animation units as morph targets, weights ``a``
     (Eq. 1), ``pose`` as the node transform (None: model coordinates), a ``track``'s keyframes,
-    ``extras`` in ``asset.extras.candidefit`` and ``view``, the photo's camera, as a second node.
+    ``extras`` in ``asset.extras.candidefit``, ``view``, the photo's camera, as a second node, and
+    ``uv`` (N, 2; glTF's origin top left) as ``TEXCOORD_0``.
 
     Raises InputError: parameters of the wrong length or not finite, keyframes that do not fit (naming
     the argument), pygltflib not installed."""
@@ -152,8 +153,10 @@ def glb_bytes(model: CandideModel, shape: Any, animation: Any, pose: HeadPose | 
     targets = [lib.Attributes(POSITION=blob.add(d, "VEC3", _ARRAY_BUFFER, minmax=True)) for d in displacements]
     material = lib.Material(name="face", doubleSided=True, pbrMetallicRoughness=lib.PbrMetallicRoughness(
         baseColorFactor=[c / 255 for c in MATERIAL_COLOR], metallicFactor=0.0, roughnessFactor=0.8))
-    primitive = lib.Primitive(attributes=lib.Attributes(POSITION=position, NORMAL=normal), indices=indices, mode=4,
-                              targets=targets, material=0)
+    attributes = lib.Attributes(POSITION=position, NORMAL=normal)
+    if uv is not None:
+        attributes.TEXCOORD_0 = blob.add(_vector(uv, 2 * n, "uv"), "VEC2", _ARRAY_BUFFER)
+    primitive = lib.Primitive(attributes=attributes, indices=indices, mode=4, targets=targets, material=0)
     mesh = lib.Mesh(name="candide3", primitives=[primitive], weights=[float(v) for v in a],
                     extras={"targetNames": list(model.animation_unit_ids),
                             "unitNames": list(model.animation_unit_names)})
