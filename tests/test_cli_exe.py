@@ -77,21 +77,21 @@ def junk(tmp_path_factory) -> Path:
 
 USAGE_ERRORS = {
     "unknown option": (["fit", "--bogus"], "No such option: --bogus"),
-    "not a number": (["fit", "--lambda", "abc"], "'--lambda'"),
+    "not a number": (["fit", "--lambda", "abc"], "--lambda must be a number, got abc"),
     "one of two values": (["fit", "--image-size", "100"], "--image-size"),
     "unknown command": (["bogus"], "No such command 'bogus'"),
     "missing file": (["model", "install", "{junk}/missing.wfm"], "does not exist"),
     "missing landmark file": (["fit", "--landmarks", "{junk}/missing.pts", "--image-size", "100", "100"],
                               "{junk}/missing.pts: landmark file not found"),
-    "lambda-c not a number": (["fit", "--lambda-c", "abc"], "Invalid value for '--lambda-c'"),
+    "lambda-c not a number": (["fit", "--lambda-c", "abc"], "--lambda-c must be a number, got abc"),
     "lambda-c out of range (subsets)": (["subsets", "--lambda-c", "2"], "--lambda-c must be in (0, 1], got 2.0"),
     "lambda-c out of range (fit)": (["fit", "--landmarks", "{shared}/images/einstein.pts", "--image-size", "817",
                                      "1024", "--lambda-c", "0"], "--lambda-c"),
     "directory for a file": (["model", "install", "{junk}/folder"], "is a directory"),
-    "negative seed (evaluate)": (["evaluate", "synthetic", "--seed", "-1"], "'--seed'"),
-    "negative seed (bench)": (["bench", "--seed", "-1"], "'--seed'"),
-    "zero jobs": (["evaluate", "synthetic", "--jobs", "0"], "'--jobs'"),
-    "zero trials": (["evaluate", "synthetic", "--trials", "0"], "'--trials'"),
+    "negative seed (evaluate)": (["evaluate", "synthetic", "--seed", "-1"], "--seed must be 0 or more, got -1"),
+    "negative seed (bench)": (["bench", "--seed", "-1"], "--seed must be 0 or more, got -1"),
+    "zero jobs": (["evaluate", "synthetic", "--jobs", "0"], "--jobs must be 1 or more, got 0"),
+    "zero trials": (["evaluate", "synthetic", "--trials", "0"], "--trials must be 1 or more, got 0"),
 }
 
 

@@ -162,8 +162,10 @@ def test_gltf_without_pygltflib_is_one_line_before_any_work(shared_dir, tmp_path
 @pytest.mark.parametrize("args, message", [
     (["fit", "a.jpg", "--method", "FOO"], "--method must be one of A, A6, A-WP, A6-WP, WP-S, DLT, DLT-S, "
                                           "DLT-lambda, DLT-S-lambda (any case), got 'FOO'"),
-    (["fit", "a.jpg", "--lambda", "abc"], "Invalid value for '--lambda': Input should be a valid number, unable to "
-                                          "parse string as a number (see 'candidefit fit --help')"),
+    (["fit", "a.jpg", "--lambda", "abc"], "--lambda must be a number, got abc (see 'candidefit fit --help')"),
+    (["track", "v.mp4", "--max-frames", "0"], "--max-frames must be 1 or more, got 0 (see 'candidefit track --help')"),
+    (["track", "v.mp4", "--detect-every=-1"], "--detect-every must be 1 or more, got -1 (see 'candidefit track "
+                                              "--help')"),
     (["fit"], "give one or more photos, or --landmarks FILE with --image IMAGE or --image-size W H"),
     (["track", "v.mp4", "--columns", "wide"], "--columns must be long or short, got 'wide'"),
     (["info", "--model", "/nosuch/m.wfm"], "/nosuch/m.wfm: model file not found (explicit path)"),

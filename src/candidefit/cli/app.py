@@ -4,7 +4,9 @@ and exit status 2, no traceback."""
 
 from __future__ import annotations
 
+import itertools
 import os
+import re
 import signal
 import sys
 import warnings
@@ -321,7 +323,27 @@ def _usage_error(exc: Any, argv: list[str]) -> str | None:
             sys.stdout.flush()
         error_line(f"missing command (the commands are listed above; '{path} --help')")
         return None
-    return f"{message.rstrip('.')} (see '{path} --help')"
+    return f"{_plain_words(message.rstrip('.'), argv)} (see '{path} --help')"
+
+
+#: The parser's wordings of a bad option value, in the project's ("--max-frames must be 1 or more, got 0").
+_PARSER_WORDS = ((re.compile(r"^Invalid value for '(-[\w-]+)'(?: / '[^']+')?: (?:'([^']*)' is not|Input should be)"),
+                  r"\1 must be"), (re.compile(r"greater than or equal to (\S+)"), r"\1 or more"),
+                 (re.compile(r"less than or equal to (\S+)"), r"\1 or less"),
+                 (re.compile(r"a valid integer, unable to parse string as an integer"), "a whole number"),
+                 (re.compile(r"a valid number, unable to parse string as a number"), "a number"))
+
+
+def _plain_words(message: str, argv: list[str]) -> str:
+    """A usage error's text in the project's words (Typer's range and type errors), with the value given."""
+    for pattern, words in _PARSER_WORDS:
+        message = pattern.sub(words, message)
+    option = message.split(" must be ", 1)[0]
+    if option == message or not option.startswith("-"):
+        return message
+    given = [v for k, v in itertools.pairwise(argv) if k == option]
+    given += [t.split("=", 1)[1] for t in argv if t.startswith(option + "=")]
+    return f"{message}, got {given[-1]}" if given else message
 
 
 def _command(argv: list[str]) -> tuple[Any, list[str]]:

@@ -33,7 +33,8 @@ def _read_text(path: Path, what: str) -> str:
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(f"not a UTF-8 text {what} file (binary?)", path, data.count(b"\n", 0, exc.start) + 1) from None
+        raise InputError(f"not UTF-8 text (byte 0x{data[exc.start]:02X}): save the {what} file as UTF-8", path,
+                         data.count(b"\n", 0, exc.start) + 1) from None
     bad = _CONTROL.search(text)
     if bad:
         line = len(_LINE_END.findall(text, 0, bad.start())) + 1
