@@ -794,6 +794,7 @@ def test_tracked_face_gone_another_taken_with_one_warning(annotated_face, model,
     kept = "with the given identity's shape" if given else "its shape settled anew"
     assert res.warnings == ["the tracked face was lost on frame 3: no face detected there overlaps its box, so "
                             f"another face is tracked from there, {kept}"]
+    assert res.summary()["face_changed_frames"] == [3]  # the rows of each face: before 3, from 3 on (trial 5)
     x_other = float(landmarks_box(det.other)[0])
     assert [r["box_x0"] for r in res.rows] == pytest.approx([annotated_face.box[0]] * 3 + [x_other] * 4)
     fixed = [True] * 7 if given else [False, False, True, False, False, True, True]

@@ -123,7 +123,8 @@ class TrackResult:
     shared ``shape`` once settled; ``files`` (``name``, ``table``, ``video``, ``json``, ``openface``,
     ``gltf``); ``warnings``; the OpenFace CSV's rows (``openface_table``; empty unless
     ``TrackOptions.openface``); the frames whose warm start was rejected (``warm_start_rejected``)
-    or that were detected ahead of the schedule (``redetected``), each with the reason;
+    or that were detected ahead of the schedule (``redetected``), each with the reason; the frames
+    from which another face was tracked (``face_changed``: none detected overlapped the last box);
     ``complete`` (False: interrupted, by the signal ``interrupted``); the seconds per stage
     (``timing``); the ``detect_every`` and ``smooth`` used, the model's fingerprint, the fit
     ``options`` and the ``settings`` (:meth:`_FrameLoop.settings`)."""
@@ -144,6 +145,7 @@ class TrackResult:
     options: FitOptions | None = None
     openface_table: list = field(default_factory=list)
     settings: dict = field(default_factory=dict)
+    face_changed: list = field(default_factory=list)
 
     @property
     def n_frames(self) -> int:
@@ -182,6 +184,7 @@ class TrackResult:
                        "frames_detected": sum(1 for r in self.rows if r.get("detected")),
                        "frames_not_scanned": self.n_not_scanned,
                        "redetected_frames": [k for k, _ in self.redetected],
+                       "face_changed_frames": list(self.face_changed),
                        "frames_with_warnings": sum(1 for r in self.rows if r.get("warnings")),
                        "frame_warnings": frame_warnings(self.rows),
                        "timing": {"seconds": self.timing, "frames_per_second": fps},
@@ -633,7 +636,7 @@ class _TrackWriter:
                              model_fingerprint=self.model.fingerprint, options=loop.options,
                              openface_table=with_video_neutral(self.model, loop.openface, loop.actions)
                              if self.track.openface else [],
-                             settings=loop.settings())
+                             settings=loop.settings(), face_changed=loop.changed)
         if interrupted is not None:
             fset.discard()  # the overlay video of the frames done is not kept
             if not loop.rows:
