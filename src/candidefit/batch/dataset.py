@@ -282,7 +282,8 @@ def _check_orphans(folder: Path, stem: str) -> None:
 def read(out) -> Any:
     """The dataset of a batch as one pandas DataFrame: one row per face (per frame of a video; a
     failure is a row with ``error``), the columns of :func:`candidefit.batch.work.columns` and
-    ``input``, in input order (the manifest's), a table's rows by ``line`` (its malformed rows too),
+    ``input`` (the booleans and integers as pandas' nullable ``boolean`` and ``Int32``/``Int64``:
+    null on a failure's row), in input order (the manifest's), a table's rows by ``line`` (its malformed rows too),
     else by unit and ``row``. InputError when ``out`` holds no batch or entries a batch does not make."""
     import pandas as pd
     import pyarrow as pa
@@ -302,8 +303,9 @@ def read(out) -> Any:
     dataset = ds.dataset(files, format="parquet", partitioning="hive", partition_base_dir=str(out))
     # every file's columns (a partition of an earlier release lacks the newer ones: NaN there)
     schema = pa.unify_schemas([dataset.schema, *(pq.read_schema(f) for f in files)])
-    df = ds.dataset(files, schema=schema, format="parquet", partitioning="hive",
-                    partition_base_dir=str(out)).to_table().to_pandas()
+    nullable = {pa.bool_(): pd.BooleanDtype(), pa.int32(): pd.Int32Dtype(), pa.int64(): pd.Int64Dtype()}
+    df = ds.dataset(files, schema=schema, format="parquet", partitioning="hive",  # one dtype with or without nulls
+                    partition_base_dir=str(out)).to_table().to_pandas(types_mapper=nullable.get)
     df["input"] = df["input"].astype(str)
     df["warnings"] = df["warnings"].fillna("")  # older datasets wrote null for none, as rows without a result
     df["overlay"] = df["overlay"].fillna("")  # a partition of an earlier release has no overlay column

@@ -397,6 +397,7 @@ class VideoFile(WorkUnit):
                     break
                 if index % self.every:
                     continue
+                time_s = round(float(time_s), 6)  # as the track table (photo.rows.frame_row)
                 t = time.perf_counter()
                 try:
                     fit = fit_image(frame, state.detector(config), model=state.model, options=config.options,

@@ -414,7 +414,7 @@ class _TrackJob(_Tally):
     def run(self, video: Path, name: str, note: str | None) -> None:
         from candidefit.photo.live import source_record
 
-        entry: dict = {"video": stored_path(video) if self.source is None else source_record(self.source)}
+        entry: dict = versioned({"video": stored_path(video) if self.source is None else source_record(self.source)})
         try:
             if note is not None:
                 warning_line(f"{video}: {note}")
