@@ -92,8 +92,7 @@ def fit_many_throughput(model: CandideModel, scheme, faces, jobs=(1, 2), n_faces
 
 
 def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
-    """CPU and wall time per fit of ``fitter`` on ``faces`` (after one warm-up fit): median and p90
-    over faces of each face's median of ``repeat`` fits, and the mean MSE and e_flip."""
+    """Median and p90 over ``faces`` of each face's median CPU and wall ms of ``repeat`` fits; mean MSE, e_flip."""
     fitter.fit(faces[0], image_size=IMAGE_SIZE)  # warm-up
     timed = [_timed_ms(lambda f=f: fitter.fit(f, image_size=IMAGE_SIZE), repeat) for f in faces]  # (cpu, wall, fit)
     cpu_med, cpu_p90 = median_p90(t[0] for t in timed)
@@ -104,9 +103,7 @@ def _timed_fits(fitter: Fitter, faces, repeat: int) -> dict:
 
 
 def _timed_pose(fitter: Fitter, faces, repeat: int) -> float:
-    """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone
-    (:func:`candidefit.fit.camera_step.head_pose` of the face's fit; a fit makes its pose, so the
-    fit's own time is the fit and pose's)."""
+    """CPU ms (median over faces of each face's median of ``repeat``) of the head pose alone (``head_pose``)."""
     results = [fitter.fit(f, image_size=IMAGE_SIZE) for f in faces]
     return median_p90(_timed_ms(lambda res=res: head_pose(res), repeat)[0] for res in results)[0]
 

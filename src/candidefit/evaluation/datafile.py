@@ -15,7 +15,7 @@ import numpy as np
 from candidefit.errors import InputError
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "fewer_faces", "csv_rows", "good_rows", "number", "point_outside"]
+__all__ = ["SkippedRow", "skip_row", "fewer_faces", "good_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -54,10 +54,11 @@ def fewer_faces(asked: int | None, n: int, where: str, warn: Callable[[str], Non
     return n
 
 
-def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the header",
-             hint: str = "") -> tuple[dict[str, int], Iterator[tuple[int, list[str] | None, str | None]]]:
-    """``(column of each header name, rows)`` of a CSV file: each non-blank row as ``(line, cells, why it
-    is no row or None)``; InputError naming the file for a bad file or a missing ``required`` column."""
+def good_rows(path: Path, required: Sequence[str], what: str, key: str, parse: Callable, skipped: list[SkippedRow],
+              warn: Callable[[str], None], header: str = "the header", hint: str = "") -> tuple[dict, int]:
+    """``{name: parse(cells, col, line)}`` of the good rows of a CSV file by their ``key`` column, and the
+    number of non-blank rows; a bad row (``parse`` raises ValueError with the reason) or a repeated name is
+    skipped (:func:`skip_row`); InputError naming the file for a bad file or a missing ``required`` column."""
     data = read_regular_file(path, LANDMARK_MAX_BYTES, what)  # no FIFO, device, huge file
     try:
         text = data.decode("utf-8-sig")
@@ -73,19 +74,10 @@ def csv_rows(path: Path, required: Sequence[str], what: str, header: str = "the 
     if missing:
         raise InputError(f"{header} lacks the column(s) {', '.join(missing[:4])}{' …' if len(missing) > 4 else ''}"
                          f"{hint}", path, 1)
-    return col, _lines(rows, len(names))
-
-
-def good_rows(path: Path, required: Sequence[str], what: str, key: str, parse: Callable, skipped: list[SkippedRow],
-              warn: Callable[[str], None], header: str = "the header", hint: str = "") -> tuple[dict, int]:
-    """``{name: parse(cells, col, line)}`` of the good rows of a CSV file (:func:`csv_rows`) by their
-    ``key`` column, and the number of rows; a bad row (``parse`` raises ValueError with the reason)
-    or a repeated name is skipped (:func:`skip_row`)."""
-    col, lines = csv_rows(path, required, what, header, hint)
     out: dict = {}
     first: dict[str | None, int] = {}
     n = 0
-    for line, cells, error in lines:
+    for line, cells, error in _lines(rows, len(names)):
         n += 1
         name = cells[col[key]].strip() if cells is not None and col[key] < len(cells) else None
         try:

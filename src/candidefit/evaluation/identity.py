@@ -121,8 +121,7 @@ def identity_transfer(faces: Sequence[MuctFace], fitters: Fitters | None = None,
 
 
 def _icc(rows: list[tuple[int, np.ndarray, np.ndarray]]) -> dict:
-    """Mean ICC over the shape units of the joint and the single camera-a shapes, subjects as
-    groups (only subjects with several sessions count)."""
+    """Mean ICC over the shape units of the joint and the single camera-a shapes, subjects as groups."""
     if not rows:
         return {"joint": None, "single_a": None, "subjects": 0}
     subjects = np.array([r[0] for r in rows])

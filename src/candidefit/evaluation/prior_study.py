@@ -126,8 +126,7 @@ def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
 # --- Running --------------------------------------------------------------------------------------
 
 class _StudyWorker:
-    """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
-    Fitters, the two schemes, the three sets of faces and the model's mirror of the units."""
+    """A study worker's ``state`` (:func:`~candidefit.util.workers.map_in_workers`): model, faces, Fitters, mirror."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
         self.model = model

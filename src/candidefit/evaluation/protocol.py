@@ -184,8 +184,7 @@ def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
 
 
 def _sweep_points(config: EvaluationConfig):
-    """``(sweep, key, variant, value, FitConfig)`` of each point of the sweeps (the noise sweep on
-    synthetic faces only; none on MUCT)."""
+    """``(sweep, key, variant, value, FitConfig)`` per sweep point (noise: synthetic faces only; MUCT: none)."""
     if not config.sweeps or config.data == "muct":
         return
     main = {"lambda_t": config.lambda_t, "lambda_c": config.lambda_c,
@@ -605,8 +604,7 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
 
 
 def _comparison(main: dict, at: Callable[[str], list], synthetic: bool) -> dict:
-    """The paper's headline comparison DLT-S-λ vs A6-WP (``at(variant)``: its main records) and, on
-    synthetic faces, the variant of lowest ``vertex_mse``."""
+    """DLT-S-λ vs A6-WP (``at(variant)``: its main records); on synthetic faces the lowest ``vertex_mse``."""
     out: dict = {}
     if "DLT-S-lambda" in main and "A6-WP" in main:
         ours, base = main["DLT-S-lambda"], main["A6-WP"]

@@ -147,8 +147,7 @@ def _groups(summary: dict) -> list:
 
 
 def _mse_eflip_boxes(plt, per: dict, figsize, note: str, **boxplot):
-    """A figure of two box plots, MSE (log) and ``E_flip``, of the successful records of each
-    label of ``per`` (label -> records)."""
+    """Box plots of MSE (log) and ``E_flip`` of the successful records of each label of ``per`` (label -> records)."""
     fig, axes = plt.subplots(1, 2, figsize=figsize)
     for ax, key, title in ((axes[0], "mse_px2", "MSE (px²)"), (axes[1], "e_flip", "E_flip (triangles)")):
         data = [[getattr(r, key) for r in recs if r.ok] or [np.nan] for recs in per.values()]

@@ -265,8 +265,7 @@ def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
 
 def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool, progress,
                reported: Experiment | None = None) -> list[FitResult]:
-    """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or
-    as reported (with the research settings ``reported``, if given)."""
+    """Every MUCT face fitted on its own sub-scheme, as the paper (``untied``) or as reported (``reported``)."""
     fitters = Fitters(model)
     experiment = Experiment(untied_units=True) if untied else reported or Experiment()
     out = []
