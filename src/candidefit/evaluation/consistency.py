@@ -247,10 +247,8 @@ def rig_consistency(rows: Sequence[FitParams], reference: str = "a") -> dict:
             pair[f"{angle}_diff_mean_deg"] = float(d.mean()) if d.size else None
             pair[f"{angle}_diff_sd_deg"] = float(d.std(ddof=1)) if d.size > 1 else None
         pairs[f"{reference}-{c}"] = pair
-    ys = [p["yaw_diff_sd_deg"] for p in pairs.values() if p["yaw_diff_sd_deg"] is not None]
-    ps = [p["pitch_diff_sd_deg"] for p in pairs.values() if p["pitch_diff_sd_deg"] is not None]
-    return {"yaw_sd_deg": float(np.mean(ys)) if ys else None,
-            "pitch_sd_deg": float(np.mean(ps)) if ps else None, "pairs": pairs}
+    sds = {a: [x for p in pairs.values() if (x := p[f"{a}_diff_sd_deg"]) is not None] for a in ("yaw", "pitch")}
+    return {**{f"{a}_sd_deg": float(np.mean(x)) if x else None for a, x in sds.items()}, "pairs": pairs}
 
 
 # --- Mirror ---------------------------------------------------------------------------------------

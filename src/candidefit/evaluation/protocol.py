@@ -608,8 +608,7 @@ def _comparison(main: dict, at: Callable[[str], list], synthetic: bool) -> dict:
     out: dict = {}
     if "DLT-S-lambda" in main and "A6-WP" in main:
         ours, base = main["DLT-S-lambda"], main["A6-WP"]
-        a = {r.face: r for r in at("A6-WP")}
-        b = {r.face: r for r in at("DLT-S-lambda")}
+        a, b = ({r.face: r for r in at(v)} for v in ("A6-WP", "DLT-S-lambda"))
         both = [i for i in a if i in b and a[i].ok and b[i].ok]
         out["dlt_s_lambda_vs_a6_wp"] = {
             "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),
