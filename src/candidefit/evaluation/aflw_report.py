@@ -64,30 +64,21 @@ def before_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     sets = list(summary["sets"])
     headers = ["method"] + [f"{h} ({s})" for s in sets for h in ("mean MAE°", "geodesic median°", "> 10°",
                                                                    "pitch bias°")] + ["CPU ms/face"]
-    rows = []
-    for name in KEY_METHODS:
-        found = [_entries(summary["sets"][s]).get(name) for s in sets]
-        ms = [m for m in found if m is not None]
-        if len(ms) < len(found):
-            continue
-        keys = ("mae_deg", "geodesic_median_deg", "over_10deg_fraction", "pitch_bias_frontal_deg")
-        rows.append([name, *(x for m in ms for x in _cells(m, keys)), _fmt(ms[0]["ms_per_face"])])
-    return headers, rows
+    keys = ("mae_deg", "geodesic_median_deg", "over_10deg_fraction", "pitch_bias_frontal_deg")
+    found = {n: [m for s in sets if (m := _entries(summary["sets"][s]).get(n)) is not None] for n in KEY_METHODS}
+    return headers, [[name, *(x for m in ms for x in _cells(m, keys)), _fmt(ms[0]["ms_per_face"])]
+                     for name, ms in found.items() if len(ms) == len(sets)]  # a method of every set
 
 
 def uncertainty_table(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Per candidefit method and landmark set: ``se_coverage`` (yaw / pitch / roll) and ``warned``."""
     headers = ["method", "landmarks", "truth within ±1.96 SE (yaw / pitch / roll)",
                "warned, off by > 10°", "warned, others"]
-    rows = []
-    for s, block in summary["sets"].items():
-        for name, m in block["methods"].items():
-            if "se_coverage" not in m:
-                continue
-            c, w = m["se_coverage"], m["warned"]
-            rows.append([name, s, " / ".join(_pct(c[a]) for a in ("yaw", "pitch", "roll")),
-                         f"{w['over_10deg']}/{w['over_10deg_faces']}", f"{w['good']}/{w['good_faces']}"])
-    return headers, rows
+    return headers, [[name, s, " / ".join(_pct(m["se_coverage"][a]) for a in ("yaw", "pitch", "roll")),
+                      "{over_10deg}/{over_10deg_faces}".format(**m["warned"]),
+                      "{good}/{good_faces}".format(**m["warned"])]
+                     for s, block in summary["sets"].items() for name, m in block["methods"].items()
+                     if "se_coverage" in m]
 
 
 def photo_title(photos: dict) -> str:
@@ -125,8 +116,7 @@ def plot_aflw_geodesic(records, summary: dict, path: Path) -> Path:
         ax.set_yscale("log")
         ax.set_title(f"geodesic error (°), landmarks {s}")
         ax.tick_params(axis="x", rotation=45)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def plot_aflw_bins(summary: dict, path: Path) -> Path:
@@ -141,8 +131,7 @@ def plot_aflw_bins(summary: dict, path: Path) -> Path:
         ax.set_title(f"mean MAE (°) per |yaw| bin, landmarks {s}")
         ax.set_xlabel("|yaw| of the ground truth (°)")
     panels[-1][0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
@@ -158,8 +147,7 @@ def plot_aflw_pitch(records, summary: dict, path: Path) -> Path:
         ax.set_title(f"pitch error (°, estimate − truth), landmarks {s}")
         ax.set_xlabel("yaw of the ground truth (°)")
     panels[-1][0].legend(fontsize=8, markerscale=3)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def _protocol_lines(summary: dict) -> list[str]:

@@ -257,8 +257,7 @@ def _plot(study: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(title="prior (labels: λ_t)")
     fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and identity consistency")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:

@@ -127,7 +127,10 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, tight: bool = False) -> Path:
+    """Write ``fig`` as a PNG (``tight``: its ``tight_layout`` first) and close it."""
+    if tight:
+        fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     _plt().close(fig)
@@ -222,8 +225,7 @@ def plot_sweep(summary: dict, name: str, path: Path) -> Path:
     for ax in axes:
         ax.set_xlabel(key.replace("_px", " (px)").replace("lambda_t", "λ_t").replace("lambda_c", "λ_c"))
     axes[-1].legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S", "DLT-S-lambda")) -> Path:
@@ -253,8 +255,7 @@ def plot_per_face(records, summary: dict, path: Path, variants=("A-WP", "DLT-S",
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 # --- Files ----------------------------------------------------------------------------------------
@@ -342,8 +343,7 @@ def _protocol(summary: dict) -> str:
             what = {"annotated": "the `.pts` annotation beside an image",
                     "dlib": "every face dlib detects, its 68 landmarks"}.get(g, g)
             lines.append(f"- group `{g}` ({what}): {len(block['faces'])} faces: {', '.join(block['faces'])}")
-    for w in summary.get("warnings") or []:
-        lines.append(f"- warning: {w}")
+    lines += [f"- warning: {w}" for w in summary.get("warnings") or []]
     lines.append(f"- {summary['fits']} fits, {summary['failed']} failed, wall time "
                  f"{summary.get('wall_time_s', float('nan')):.1f} s with {counted(summary['jobs'], 'job')}")
     return "\n".join(lines)
