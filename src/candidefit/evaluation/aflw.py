@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from candidefit.errors import InputError, whole_number
+from candidefit.errors import InputError
 from candidefit.evaluation.aflw_data import (
     AFLW_SETS,
     AflwFace,
@@ -31,7 +31,7 @@ from candidefit.evaluation.aflw_data import (
     read_aflw,
 )
 from candidefit.evaluation.bench import eos_landmarks, eos_setup
-from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.datafile import check_faces, fewer_faces
 from candidefit.evaluation.detectors import installed_detectors
 from candidefit.evaluation.protocol import VARIANTS, checked_variants, collecting, provenance, stat
 from candidefit.fit.fitter import Fitters
@@ -71,8 +71,7 @@ class AflwConfig:
         if bad or not self.sets:
             raise InputError(f"landmarks must be pt3d68, reannotated or both, got {','.join(self.sets)!r}",
                              param="landmarks")
-        if self.faces is not None:
-            whole_number(self.faces, "faces")
+        check_faces(self.faces)
         check_jobs(self.jobs)
         from candidefit.util.paths import shared_dir
 

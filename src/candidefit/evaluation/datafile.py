@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from candidefit.errors import InputError
+from candidefit.errors import InputError, whole_number
 from candidefit.util.files import LANDMARK_MAX_BYTES, read_regular_file
 
-__all__ = ["SkippedRow", "skip_row", "fewer_faces", "good_rows", "number", "point_outside"]
+__all__ = ["SkippedRow", "skip_row", "check_faces", "fewer_faces", "good_rows", "number", "point_outside"]
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,12 @@ def skip_row(skipped: list[SkippedRow], warn: Callable[[str], None], path, line:
     row = SkippedRow(str(path), line, name, reason)
     skipped.append(row)
     warn(str(row))
+
+
+def check_faces(faces: int | None) -> None:
+    """InputError unless ``faces`` is None or a whole number >= 1 (``[:-5]`` would drop the last five)."""
+    if faces is not None:
+        whole_number(faces, "faces")
 
 
 def fewer_faces(asked: int | None, n: int, where: str, warn: Callable[[str], None]) -> int | None:

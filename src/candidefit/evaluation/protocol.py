@@ -18,7 +18,7 @@ import numpy as np
 
 from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
-from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.datafile import check_faces, fewer_faces
 from candidefit.evaluation.identity import muct_identity
 from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds
@@ -142,8 +142,7 @@ class EvaluationConfig:
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
             raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}", param="subset")
-        if self.faces is not None:
-            whole_number(self.faces, "faces")
+        check_faces(self.faces)
         muct = Path(self.muct) if self.muct is not None else default_muct_path()
         try:  # the check every reader of a user's file makes: missing, a FIFO, a folder ... refused at once
             check_regular_file(muct, LANDMARK_MAX_BYTES, "MUCT landmark")

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from candidefit.errors import InputError, whole_number
-from candidefit.evaluation.datafile import fewer_faces
+from candidefit.errors import InputError
+from candidefit.evaluation.datafile import check_faces, fewer_faces
 from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
 from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.report import commit_run, markdown_table
@@ -274,12 +274,6 @@ def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool,
         if progress is not None and k % 50 == 0:
             progress(k + (0 if untied else len(faces)), 2 * len(faces))
     return out
-
-
-def check_faces(faces: int | None) -> None:
-    """InputError unless ``faces`` is None or a whole number >= 1 (``[:-5]`` would drop the last five)."""
-    if faces is not None:
-        whole_number(faces, "faces")
 
 
 def muct_semantics(model: CandideModel, faces: int | None = None,
