@@ -126,8 +126,7 @@ def identity_icc(shapes: np.ndarray, subjects: Sequence) -> float:
 # --- Running --------------------------------------------------------------------------------------
 
 class _StudyWorker:
-    """A study worker's ``state`` (:func:`candidefit.util.workers.map_in_workers`): the model, its
-    Fitters, the two schemes, the three sets of faces and the model's mirror of the units."""
+    """A study worker's ``state`` (:func:`~candidefit.util.workers.map_in_workers`): model, faces, Fitters, mirror."""
 
     def __init__(self, model: CandideModel, subject_step: int, trials: int, seed: int, muct_path, n_frontal: int):
         self.model = model
@@ -258,8 +257,7 @@ def _plot(study: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(title="prior (labels: λ_t)")
     fig.suptitle("Topology priors over λ_t (DLT-S-λ): landmark error against folds, 3D error and identity consistency")
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=True)
 
 
 def write_prior_study(study: dict, out_dir, command: str | None = None) -> list[Path]:

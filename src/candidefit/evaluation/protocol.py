@@ -18,7 +18,7 @@ import numpy as np
 
 from candidefit._version import versioned
 from candidefit.errors import InputError, whole_number
-from candidefit.evaluation.datafile import fewer_faces
+from candidefit.evaluation.datafile import check_faces, fewer_faces
 from candidefit.evaluation.identity import muct_identity
 from candidefit.evaluation.muct_data import MUCT_SUBSETS, default_muct_path
 from candidefit.evaluation.synthetic import SyntheticConfig, SyntheticGenerator, face_seeds
@@ -142,8 +142,7 @@ class EvaluationConfig:
             raise InputError(f"landmarks must be muct68 for MUCT data, got {self.landmarks}", param="landmarks")
         if self.subset not in MUCT_SUBSETS:
             raise InputError(f"subset must be one of {', '.join(MUCT_SUBSETS)}, got {self.subset!r}", param="subset")
-        if self.faces is not None:
-            whole_number(self.faces, "faces")
+        check_faces(self.faces)
         muct = Path(self.muct) if self.muct is not None else default_muct_path()
         try:  # the check every reader of a user's file makes: missing, a FIFO, a folder ... refused at once
             check_regular_file(muct, LANDMARK_MAX_BYTES, "MUCT landmark")
@@ -184,8 +183,7 @@ def fit_configs(config: EvaluationConfig) -> list[FitConfig]:
 
 
 def _sweep_points(config: EvaluationConfig):
-    """``(sweep, key, variant, value, FitConfig)`` of each point of the sweeps (the noise sweep on
-    synthetic faces only; none on MUCT)."""
+    """``(sweep, key, variant, value, FitConfig)`` per sweep point (noise: synthetic faces only; MUCT: none)."""
     if not config.sweeps or config.data == "muct":
         return
     main = {"lambda_t": config.lambda_t, "lambda_c": config.lambda_c,
@@ -605,13 +603,11 @@ def summarise(records: Sequence[FitRecord], config: EvaluationConfig, model: Can
 
 
 def _comparison(main: dict, at: Callable[[str], list], synthetic: bool) -> dict:
-    """The paper's headline comparison DLT-S-λ vs A6-WP (``at(variant)``: its main records) and, on
-    synthetic faces, the variant of lowest ``vertex_mse``."""
+    """DLT-S-λ vs A6-WP (``at(variant)``: its main records); on synthetic faces the lowest ``vertex_mse``."""
     out: dict = {}
     if "DLT-S-lambda" in main and "A6-WP" in main:
         ours, base = main["DLT-S-lambda"], main["A6-WP"]
-        a = {r.face: r for r in at("A6-WP")}
-        b = {r.face: r for r in at("DLT-S-lambda")}
+        a, b = ({r.face: r for r in at(v)} for v in ("A6-WP", "DLT-S-lambda"))
         both = [i for i in a if i in b and a[i].ok and b[i].ok]
         out["dlt_s_lambda_vs_a6_wp"] = {
             "mse_reduction_pct": _pct_lower(base["mse_px2"], ours["mse_px2"]),

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from candidefit.errors import InputError, whole_number
-from candidefit.evaluation.datafile import fewer_faces
+from candidefit.errors import InputError
+from candidefit.evaluation.datafile import check_faces, fewer_faces
 from candidefit.evaluation.muct_data import MUCT_IMAGE_SIZE, read_muct
 from candidefit.evaluation.protocol import provenance
 from candidefit.evaluation.report import commit_run, markdown_table
@@ -265,8 +265,7 @@ def _centred(v: np.ndarray, groups: np.ndarray) -> np.ndarray:
 
 def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool, progress,
                reported: Experiment | None = None) -> list[FitResult]:
-    """Every MUCT face fitted (its own sub-scheme of the points it has), as the paper (``untied``) or
-    as reported (with the research settings ``reported``, if given)."""
+    """Every MUCT face fitted on its own sub-scheme, as the paper (``untied``) or as reported (``reported``)."""
     fitters = Fitters(model)
     experiment = Experiment(untied_units=True) if untied else reported or Experiment()
     out = []
@@ -275,12 +274,6 @@ def _muct_fits(model: CandideModel, faces, scheme: LandmarkScheme, untied: bool,
         if progress is not None and k % 50 == 0:
             progress(k + (0 if untied else len(faces)), 2 * len(faces))
     return out
-
-
-def check_faces(faces: int | None) -> None:
-    """InputError unless ``faces`` is None or a whole number >= 1 (``[:-5]`` would drop the last five)."""
-    if faces is not None:
-        whole_number(faces, "faces")
 
 
 def muct_semantics(model: CandideModel, faces: int | None = None,
