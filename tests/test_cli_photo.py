@@ -201,6 +201,8 @@ def test_track_good_and_corrupt_video(small_photo, tmp_path):
     assert r.code == 1
     d = json.loads(r.stdout)
     assert "error" in d["videos"][0] and d["videos"][1]["frames"] == 3 and d["videos"][1]["frames_with_face"] == 3
+    manifest = json.loads((out / "clip_track.json").read_text())
+    assert list(d["videos"][1])[:2] == list(manifest)[:2] == ["candidefit_version", "video"]  # trial 7: video first
     assert len(r.error_lines) == 1 and "bad.mp4" in r.error_lines[0]
     assert (out / "clip_track.csv").is_file() and (out / "clip_overlay.mp4").is_file()
     assert not any(p.name.startswith("bad") for p in out.iterdir())
