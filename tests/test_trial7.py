@@ -17,6 +17,7 @@ def test_batch_read_gives_one_dtype_whether_or_not_a_row_failed(in_process, shar
     pytest.importorskip("dlib")
     from candidefit import batch
     from candidefit.batch.work import BatchConfig
+    from videos import write_video
 
     folder = tmp_path / "annotated"
     folder.mkdir()
@@ -25,11 +26,7 @@ def test_batch_read_gives_one_dtype_whether_or_not_a_row_failed(in_process, shar
     broken = tmp_path / "broken.jpg"
     broken.write_bytes(b"not a jpeg")
     img = cv2.imread(str(shared_dir / "images" / "einstein.jpg"))
-    video = tmp_path / "clip.avi"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (img.shape[1], img.shape[0]))
-    for _ in range(2):
-        w.write(img)
-    w.release()
+    video = write_video([img, img], tmp_path / "clip.avi", fps=30)
     out = tmp_path / "out"
     batch.run([pts, broken, video], out, BatchConfig(), model=model, hooks=batch.BatchHooks(warn=lambda _m: None))
     df = batch.read(out)

@@ -97,13 +97,14 @@ def motion_frames(image: np.ndarray, centre: tuple[float, float], motion: str, n
     return frames
 
 
-def write_video(frames: list, path: Path) -> Path:
-    """Write ``frames`` as a Motion-JPEG AVI at 10 frames/s.
+def write_video(frames: list, path: Path, fps: float = 10.0) -> Path:
+    """Write ``frames`` as a Motion-JPEG AVI at ``fps`` frames/s.
 
     Parameters
     ----------
     frames : list of ndarray (H, W, 3)
     path : Path
+    fps : float
 
     Returns
     -------
@@ -112,7 +113,7 @@ def write_video(frames: list, path: Path) -> Path:
     """
     cv2 = _cv2()
     h, w = frames[0].shape[:2]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
     for f in frames:
         vw.write(f)
     vw.release()
