@@ -33,6 +33,7 @@ from candidefit.cli.common import (
     refuse_old_spelling,
     stderr_line,
     stdout_line,
+    warning_line,
 )
 from candidefit.cli.common import print_json as _print_json
 from candidefit.cli.evaluate import evaluate
@@ -194,7 +195,8 @@ def model_install(
 
 
 def _check_replaced(file: Path, force: bool) -> None:
-    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint."""
+    """Refuse, without ``--force``, to overwrite an installed model of another fingerprint (a damaged
+    one, which no fit can read, is replaced)."""
     from candidefit.model.lookup import load_model, user_model_path
 
     dest = user_model_path()
@@ -203,8 +205,9 @@ def _check_replaced(file: Path, force: bool) -> None:
     new = load_model(file).fingerprint  # an invalid FILE: its own error first
     try:
         old = load_model(dest).fingerprint
-    except InputError:
-        old = "unreadable"
+    except InputError as exc:
+        warning_line(f"replacing a damaged model: {exc}")
+        return
     if old != new:
         raise InputError(f"{dest} holds another model (fingerprint {old}, {file}: {new}); give --force to replace it")
 

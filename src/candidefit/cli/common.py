@@ -57,8 +57,9 @@ def env_shared(folder: str):
     from pathlib import Path
 
     from candidefit.errors import InputError
+    from candidefit.util.paths import SHARED_ENV_VAR
 
-    root = os.environ.get("CANDIDEFIT_SHARED")
+    root = os.environ.get(SHARED_ENV_VAR)
     if root and not Path(root).is_dir():
         raise InputError("CANDIDEFIT_SHARED names no folder: set it to the data folder or unset it", root)
     return Path(root) / folder if root else None

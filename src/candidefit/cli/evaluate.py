@@ -87,6 +87,18 @@ def _default_named(param: str, source: str | None):
         raise exc.named(source) from None
 
 
+def _default_source(flag: str) -> str:
+    """How an error names a data default: ``CANDIDEFIT_SHARED`` when set, else the flag's default."""
+    import os
+
+    from candidefit.util.paths import SHARED_ENV_VAR, in_source_checkout
+
+    if os.environ.get(SHARED_ENV_VAR):
+        return SHARED_ENV_VAR
+    return f"the default of {flag}" + ("" if in_source_checkout() else " (an installed copy has no ../shared: set "
+                                       f"{SHARED_ENV_VAR} to the data folder)")
+
+
 def _prepare(output: Path | None, model: Path | None, jobs: int = 1, plots: bool = True,
              manifest: tuple[str, str] = ("results.json", "report.md")):
     """Before the run: refuse an ``-o`` that cannot take the report, load the model, cap ``--jobs``."""
@@ -199,7 +211,8 @@ def real(images: Path | None = typer.Option(None, "--images", help="Folder of ph
 
 @_data_set("muct")
 def muct(
-    muct: Path | None = typer.Option(None, "--muct", help="MUCT landmark CSV (default ../shared/muct/muct68.csv)."),
+    muct: Path | None = typer.Option(None, "--muct", help="MUCT landmark CSV (default muct/muct68.csv "
+                                      "in $CANDIDEFIT_SHARED, else ../shared)."),
     subset: str = typer.Option("all", "--subset", help="all (5,000 faces) or frontal (camera a, not mirrored: 500)."),
     faces: int | None = typer.Option(None, "--faces", help="Only the first N faces of the subset (by subject, "
                                      "session, camera, mirror)."),
@@ -207,14 +220,15 @@ def muct(
     jobs: int = JobsOpt, output: Path | None = OutputOpt, json_out: bool = JsonOpt, model: Path | None = ModelOpt,
 ):
     """The paper's data set: MUCT's 5,000 annotated faces (its 104-face protocol beside the paper)."""
-    with _default_named("muct", None if muct is not None else "the default of --muct"):
+    with _default_named("muct", None if muct is not None else _default_source("--muct")):
         _evaluation(output, json_out, model, data="muct", muct=muct, subset=subset, faces=faces, lambda_t=lambda_t,
                     lambda_c=lambda_c, variants=variants, jobs=jobs)
 
 
 @_data_set("aflw2000")
 def aflw2000(
-    aflw: Path | None = typer.Option(None, "--aflw", help="AFLW2000-3D folder (default ../shared/aflw2000)."),
+    aflw: Path | None = typer.Option(None, "--aflw", help="AFLW2000-3D folder (default aflw2000 in "
+                                      "$CANDIDEFIT_SHARED, else ../shared)."),
     landmarks: str = typer.Option("both", "--landmarks", help="Landmark set: pt3d68, reannotated or both."),
     faces: int | None = typer.Option(None, "--faces", help="Only the first N faces of the protocol (by index) and "
                                      "of the photo path's images (by name)."),
@@ -231,7 +245,7 @@ def aflw2000(
     if landmarks == "ibug68":
         refuse_old_spelling("evaluate aflw2000 --landmarks ibug68", "evaluate aflw2000 --landmarks both")
     sets = AFLW_SETS if landmarks == "both" else (landmarks,)
-    with _default_named("aflw", None if aflw is not None else "the default of --aflw"):
+    with _default_named("aflw", None if aflw is not None else _default_source("--aflw")):
         config = AflwConfig(aflw=aflw, sets=sets, faces=faces, variants=_variants(variants), jobs=jobs,
                             photos=not no_detect).validated()
     m, jobs = _prepare(output, model, config.jobs)

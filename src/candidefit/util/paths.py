@@ -1,4 +1,4 @@
-"""Paths: where the shared data lies (``../shared`` beside the repository checkout), how a path is
+"""Paths: where the shared data lies (``$CANDIDEFIT_SHARED``, else ``../shared`` beside the checkout), how a path is
 shown in a message, and a path OpenCV can take."""
 
 from __future__ import annotations
@@ -12,13 +12,19 @@ from pathlib import Path
 
 from candidefit.errors import InputError
 
-__all__ = ["shared_dir", "in_source_checkout", "shown_path", "opencv_path", "stored_path", "output_folder"]
+#: The variable naming the data folder that :func:`shared_dir` gives (else ``../shared`` of the checkout).
+SHARED_ENV_VAR = "CANDIDEFIT_SHARED"
+
+__all__ = ["shared_dir", "SHARED_ENV_VAR", "in_source_checkout", "shown_path", "opencv_path", "stored_path",
+           "output_folder"]
 
 
 def shared_dir() -> Path:
-    """``../shared`` relative to the repository root (``src/candidefit/util/paths.py`` → root is
-    ``parents[3]``): the model, the landmark table, the demo photos and the eos files."""
-    return Path(__file__).resolve().parents[3].parent / "shared"
+    """The data folder (the data sets, the demo photos, the eos files): ``$CANDIDEFIT_SHARED`` when
+    set, else ``../shared`` beside the repository root (``src/candidefit/util/paths.py`` → root is
+    ``parents[3]``), which an installed copy does not have."""
+    root = os.environ.get(SHARED_ENV_VAR)
+    return Path(root) if root else Path(__file__).resolve().parents[3].parent / "shared"
 
 
 def in_source_checkout(package_file: str | Path = __file__) -> bool:
