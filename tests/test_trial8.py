@@ -50,3 +50,19 @@ def test_a_damaged_installed_model_is_replaced_without_force(monkeypatch, tmp_pa
     assert main(["model", "install", str(good)]) == 0
     assert "candidefit: warning: replacing a damaged model: " in capsys.readouterr().err
     assert dest.read_bytes() == good.read_bytes()
+
+
+def test_an_installed_copy_finds_the_model_in_candidefit_shared(monkeypatch, tmp_path, shared_dir):
+    """``$CANDIDEFIT_SHARED/candide3/candide3.wfm`` is searched after the per-user folder, so one
+    variable gives an installed copy the model and the data."""
+    import candidefit.model.lookup as lookup
+
+    data = tmp_path / "data"
+    (data / "candide3").mkdir(parents=True)
+    (data / "candide3" / "candide3.wfm").write_bytes((shared_dir / "candide3" / "candide3.wfm").read_bytes())
+    monkeypatch.delenv("CANDIDEFIT_MODEL", raising=False)
+    monkeypatch.setenv("CANDIDEFIT_SHARED", str(data))
+    monkeypatch.setattr(lookup, "user_model_path", lambda: tmp_path / "user" / "candide3.wfm")
+    monkeypatch.setattr(lookup, "in_source_checkout", lambda *a: False)
+    assert [how for how, _ in lookup.model_search_path()] == ["per-user data directory", "$CANDIDEFIT_SHARED"]
+    assert lookup.find_model() == data / "candide3" / "candide3.wfm"

@@ -40,7 +40,7 @@ ModelOpt = typer.Option(None, "--model", parser=_model_path, metavar="PATH",
 #: ``model path``'s ``--model``: the places it searches (without naming itself).
 ModelPathOpt = typer.Option(None, "--model", parser=_model_path, metavar="PATH",
                             help="CANDIDE-3 .wfm file to look at first (then $CANDIDEFIT_MODEL, the per-user data "
-                            "folder, ../shared/candide3/).")
+                            "folder, candide3/ in $CANDIDEFIT_SHARED and in a checkout's ../shared).")
 JsonOpt = typer.Option(False, "--json", help="Print exactly one JSON object on stdout.")
 
 #: What ``str.splitlines`` breaks a line at, and the other control characters (C0, DEL, C1).

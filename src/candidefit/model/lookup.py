@@ -10,7 +10,7 @@ from candidefit.model.candide import CandideModel
 from candidefit.model.wfm import parse_wfm, read_wfm
 from candidefit.util.atomic import write_file
 from candidefit.util.files import MODEL_MAX_BYTES, read_regular_file
-from candidefit.util.paths import in_source_checkout, shared_dir
+from candidefit.util.paths import SHARED_ENV_VAR, checkout_shared_dir, in_source_checkout, shared_dir
 
 __all__ = ["find_model", "load_model", "given_model", "install_model", "user_model_path", "MODEL_ENV_VAR"]
 
@@ -24,8 +24,10 @@ def user_model_path() -> Path:
     return Path(platformdirs.user_data_dir("candidefit", appauthor=False)) / MODEL_FILENAME
 
 
+
+
 def _repo_shared_path() -> Path:
-    return shared_dir() / "candide3" / MODEL_FILENAME
+    return checkout_shared_dir() / "candide3" / MODEL_FILENAME
 
 
 def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
@@ -39,6 +41,8 @@ def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
     if env:
         places.append((f"${MODEL_ENV_VAR}", Path(env)))
     places.append(("per-user data directory", user_model_path()))
+    if os.environ.get(SHARED_ENV_VAR):
+        places.append((f"${SHARED_ENV_VAR}", shared_dir() / "candide3" / MODEL_FILENAME))
     if in_source_checkout():  # an installed copy has no repository beside it
         places.append(("../shared beside the repository", _repo_shared_path()))
     return places
@@ -46,9 +50,9 @@ def model_search_path(path: str | Path | None = None) -> list[tuple[str, Path]]:
 
 def find_model(path: str | Path | None = None) -> Path:
     """Locate the CANDIDE-3 model file: the explicit ``path``, ``$CANDIDEFIT_MODEL``, the per-user
-    data directory (:func:`user_model_path`), ``../shared/candide3/candide3.wfm`` beside the
-    repository (run from a source checkout), in that order; an explicit path or variable naming a
-    missing file is an error.
+    data directory (:func:`user_model_path`), ``candide3/candide3.wfm`` in ``$CANDIDEFIT_SHARED``,
+    then in ``../shared`` beside the repository (run from a source checkout), in that order; an
+    explicit path or variable naming a missing file is an error.
 
     Raises InputError: no model is found; the message lists every place looked at and how to provide one."""
     places = model_search_path(path)

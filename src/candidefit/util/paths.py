@@ -15,8 +15,8 @@ from candidefit.errors import InputError
 #: The variable naming the data folder that :func:`shared_dir` gives (else ``../shared`` of the checkout).
 SHARED_ENV_VAR = "CANDIDEFIT_SHARED"
 
-__all__ = ["shared_dir", "SHARED_ENV_VAR", "in_source_checkout", "shown_path", "opencv_path", "stored_path",
-           "output_folder"]
+__all__ = ["shared_dir", "checkout_shared_dir", "SHARED_ENV_VAR", "in_source_checkout", "shown_path", "opencv_path",
+           "stored_path", "output_folder"]
 
 
 def shared_dir() -> Path:
@@ -24,7 +24,12 @@ def shared_dir() -> Path:
     set, else ``../shared`` beside the repository root (``src/candidefit/util/paths.py`` → root is
     ``parents[3]``), which an installed copy does not have."""
     root = os.environ.get(SHARED_ENV_VAR)
-    return Path(root) if root else Path(__file__).resolve().parents[3].parent / "shared"
+    return Path(root) if root else checkout_shared_dir()
+
+
+def checkout_shared_dir() -> Path:
+    """``../shared`` beside the repository root (meaningful only :func:`in_source_checkout`)."""
+    return Path(__file__).resolve().parents[3].parent / "shared"
 
 
 def in_source_checkout(package_file: str | Path = __file__) -> bool:
