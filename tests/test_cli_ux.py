@@ -337,7 +337,8 @@ def test_help_texts(capsys, monkeypatch):
         _, text, _ = _run(capsys, cmd)
         assert "ibug68, ibug49, muct68, mediapipe468, mediapipe478, all" in text
     _, path, _ = _run(capsys, ["model", "path", "--help"])  # it does not send you to itself
-    assert "model path'" not in path and "then $CANDIDEFIT_MODEL, the per-user data folder, ../shared/candide3/" in path
+    assert "model path'" not in path and ("then $CANDIDEFIT_MODEL, the per-user data folder, candide3/ in "
+                                          "$CANDIDEFIT_SHARED and in a checkout's ../shared" in path)
     _, real, _ = _run(capsys, ["evaluate", "real", "--help"])
     assert "mediapipe: instead of the evaluation, compare dlib's and MediaPipe's faces on the photos" in real
 
