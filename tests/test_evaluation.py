@@ -372,6 +372,7 @@ def test_cli_a_default_folder_is_named_by_where_it_came_from(model_path, tmp_pat
     shared = tmp_path / "nowhere"
     monkeypatch.setattr(paths, "shared_dir", lambda: shared)
     monkeypatch.setattr(protocol, "shared_dir", lambda: shared)
+    monkeypatch.setattr(paths, "in_source_checkout", lambda *a: True)  # a checkout's wording (installed: trial 8)
     if env is not None:
         (tmp_path / "env").mkdir()
         if env == "empty":
