@@ -24,8 +24,6 @@ def user_model_path() -> Path:
     return Path(platformdirs.user_data_dir("candidefit", appauthor=False)) / MODEL_FILENAME
 
 
-
-
 def _repo_shared_path() -> Path:
     return checkout_shared_dir() / "candide3" / MODEL_FILENAME
 
