@@ -212,6 +212,45 @@ def test_a_commit_that_fails_halfway_leaves_the_previous_set(tmp_path):
     assert json.loads(commit(b"C").read_text())["writer"] == "C" and (tmp_path / "x_a.bin").read_bytes() == b"Cx_a.bin"
 
 
+@pytest.mark.parametrize("kill_at", range(8))
+def test_a_commit_killed_between_its_renames_is_finished_by_the_next_run(tmp_path, kill_at):
+    """SIGKILL before rename ``kill_at`` of a commit replacing a 3-file set (renames: the old manifest
+    and 3 files aside, 3 files in, the manifest in): the next run's check_output_dir leaves the old set
+    (killed before the first rename) or rolls the new one forward (after it), never a folder the next
+    commit refuses; no temporary file is left."""
+    import candidefit.io.fileset as fileset
+
+    def commit(tag: bytes):
+        with FileSet(tmp_path, "x.json") as fs:
+            for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
+                fs.temp(name).write_bytes(tag + name.encode())
+            return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
+
+    commit(b"A")
+    pid = os.fork()
+    if pid == 0:
+        try:
+            calls = iter(range(100))
+            real = os.replace
+
+            def replace(src, dst):
+                if next(calls) == kill_at:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                real(src, dst)
+
+            fileset.os.replace = replace  # the forked child's module only
+            commit(b"B")
+        finally:
+            os._exit(1)
+    assert os.waitpid(pid, 0)[1] == signal.SIGKILL
+    assert (tmp_path / "x.json").exists() == (kill_at == 0)
+    check_output_dir(tmp_path)
+    writer = json.loads((tmp_path / "x.json").read_text())["writer"]
+    assert len(check_set(tmp_path / "x.json")) == 3 and writer == ("A" if kill_at == 0 else "B")
+    assert not temp_files(tmp_path)
+    assert json.loads(commit(b"C").read_text())["writer"] == "C"
+
+
 def test_concurrent_commits_never_mix(tmp_path):
     """Two processes commit the set ``x`` 40 times each; a reader holding a shared flock of
     the folder (the documented way to read a snapshot) always finds the manifest's files as

@@ -15,7 +15,7 @@ from typing import Any
 
 from candidefit.batch.units import WorkUnit
 from candidefit.errors import InputError
-from candidefit.io.fileset import listed_files
+from candidefit.io.fileset import finish_killed_commits, listed_files
 from candidefit.util.atomic import remove_stale_temp_files, write_file
 
 __all__ = ["MANIFEST", "load_manifest", "write_manifest", "done_keys", "remove_dataset", "read",
@@ -189,9 +189,13 @@ def done_keys(out: Path) -> set[str]:
 
 
 def remove_stale(out: Path) -> None:
-    """Remove the temporary files of killed runs in ``out``, its partitions and its overlay folders."""
+    """Remove the temporary files of killed runs in ``out``, its partitions and its overlay folders
+    (whose half-done commits are finished first)."""
     remove_stale_temp_files(out)
-    for d in [*Path(out).glob("input=*"), *Path(out).glob(f"{OVERLAYS}/*")]:
+    for d in Path(out).glob("input=*"):
+        remove_stale_temp_files(d)
+    for d in Path(out).glob(f"{OVERLAYS}/*"):
+        finish_killed_commits(d)
         remove_stale_temp_files(d)
 
 

@@ -13,10 +13,11 @@ from pathlib import Path
 from typing import Literal
 
 from candidefit.errors import InputError
-from candidefit.util.atomic import _publishable, _unlink, cannot_write, temp_path
+from candidefit.util.atomic import _publishable, _unlink, cannot_write, stale_temp_files, temp_path
 from candidefit.util.signals import signals_deferred
 
-__all__ = ["FileSet", "check_not_input", "listed_files", "manifest_digest", "manifest_edited"]
+__all__ = ["FileSet", "check_not_input", "finish_killed_commits", "listed_files", "manifest_digest",
+           "manifest_edited"]
 
 # --------------------------------------------------------------------------- sets of files
 
@@ -91,12 +92,15 @@ def manifest_edited(doc: dict) -> bool:
         return True
 
 
-def _changed(path: Path, sha256: str | None) -> bool:
-    """Whether the regular file ``path`` no longer has the ``sha256`` recorded (None: not recorded)."""
+def _changed(path: Path, sha256: str | None, missing: bool = False) -> bool:
+    """Whether the regular file ``path`` no longer has the ``sha256`` recorded (None: not recorded);
+    ``missing`` for a missing file or one not regular."""
     try:
-        return sha256 is not None and stat.S_ISREG(os.stat(path).st_mode) and _sha256(path)[1] != sha256
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return missing
+        return sha256 is not None and _sha256(path)[1] != sha256
     except OSError:
-        return False
+        return missing
 
 
 def check_not_input(output: str | Path, inputs: Mapping[str, str | Path | None]) -> None:
@@ -107,6 +111,38 @@ def check_not_input(output: str | Path, inputs: Mapping[str, str | Path | None])
             if given is not None and os.path.samefile(output, given):
                 raise InputError(f"the output would replace the input {given}: write the output elsewhere",
                                  output, param=param)
+
+
+def finish_killed_commits(folder: str | Path) -> list[str]:
+    """Finish the commits that a run killed inside :meth:`FileSet.commit` left half done (SIGKILL
+    between its renames: the manifest is missing, some files are still under the killed process's
+    temporary names): a killed run's manifest whose own name (``outputs.manifest``) is missing and
+    whose every listed file is in place or under such a name with the listed ``sha256`` is renamed
+    in with them, the newest first (roll forward). Run before the killed run's temporary files are
+    removed; the names of the manifests put in place."""
+    folder = Path(folder)
+    temps = stale_temp_files(folder)
+    pending = [(t.stat().st_mtime_ns, t, doc) for t in temps
+               if t.suffix == ".json" and (doc := _manifest_doc(t)) is not None
+               and isinstance(doc["outputs"].get("manifest"), str)]
+    if not pending:
+        return []
+    by_sha = {_sha256(t)[1]: t for t in temps if t.is_file() and not t.is_symlink()}
+    finished = []
+    with _folder_lock(folder), signals_deferred():
+        for _, tmp, doc in sorted(pending, key=lambda p: p[0], reverse=True):
+            name = doc["outputs"]["manifest"]
+            if os.sep in name or os.path.lexists(folder / name) or not tmp.exists():
+                continue
+            need = {n: h for n, h in _listing(doc).items() if _changed(folder / n, h, missing=True)}
+            moves = {n: src for n, h in need.items() if (src := by_sha.get(h or "")) and os.sep not in n}
+            if len(moves) < len(need):
+                continue  # a file lost: not this manifest's set
+            for n, src in moves.items():
+                os.replace(src, folder / n)
+            os.replace(tmp, folder / name)
+            finished.append(name)
+    return finished
 
 
 class FileSet:
@@ -224,6 +260,7 @@ class FileSet:
         file cannot be written (the previous set stays)."""
         target = self.folder / self.manifest
         try:
+            document["outputs"]["manifest"] = self.manifest  # for finish_killed_commits
             document["outputs"]["manifest_sha256"] = manifest_digest(document)
             text = json.dumps(document, indent=2, allow_nan=False) + "\n"
             with signals_deferred():

@@ -14,7 +14,7 @@ import numpy as np
 
 from candidefit._version import versioned
 from candidefit.errors import InputError
-from candidefit.io.fileset import FileSet
+from candidefit.io.fileset import FileSet, finish_killed_commits
 from candidefit.model.candide import CandideModel
 from candidefit.model.lookup import given_model
 from candidefit.photo.imaging import draw_overlay, encode_image, line_thickness, mesh_edges
@@ -28,8 +28,8 @@ __all__ = ["write_outputs", "openface_text", "overlay_image", "check_output_dir"
 
 
 def check_output_dir(path: str | Path) -> Path:
-    """Create ``path`` if needed, check that files can be written into it and remove the temporary
-    files killed runs left there; InputError naming the folder otherwise."""
+    """Create ``path`` if needed, check that files can be written into it, finish the commits killed
+    runs left half done there and remove their temporary files; InputError naming the folder otherwise."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError("output folder is a file", path)
@@ -39,6 +39,7 @@ def check_output_dir(path: str | Path) -> Path:
             os.unlink(temp_path(path, ".test"))
     except OSError as exc:
         raise InputError(f"cannot write into output folder: {exc.strerror or exc}", path) from None
+    finish_killed_commits(path)
     remove_stale_temp_files(path)
     return path
 

@@ -1,5 +1,6 @@
 """Writing files atomically: temporary files ``.candidefit-tmp-PID-XXXXXXXX.SUFFIX``
-(:data:`TMP_PREFIX`; :func:`remove_stale_temp_files` removes those of ended processes),
+(:data:`TMP_PREFIX`; :func:`stale_temp_files` lists and :func:`remove_stale_temp_files` removes those of
+ended processes),
 :func:`atomic_path` and :func:`write_file` (a failure is one InputError
 ``PATH: cannot write: REASON``)."""
 
@@ -18,7 +19,7 @@ from candidefit.util.paths import shown_path
 from candidefit.util.signals import signals_deferred
 
 __all__ = ["TMP_PREFIX", "write_file", "cannot_write", "atomic_path",
-           "temp_path", "remove_stale_temp_files"]
+           "temp_path", "stale_temp_files", "remove_stale_temp_files"]
 
 #: Start of the name of every temporary file candidefit makes beside its outputs.
 TMP_PREFIX = ".candidefit-tmp-"
@@ -126,18 +127,19 @@ def _zombie(pid: int) -> bool:
     return stat.rsplit(")", 1)[-1].split()[:1] == ["Z"]  # the state after "(command name)"
 
 
+def stale_temp_files(folder: str | Path) -> list[Path]:
+    """The temporary files in ``folder`` whose process ``PID`` no longer runs (a killed run's)."""
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError:
+        return []
+    return [Path(folder) / n for n in names if (m := _TMP_NAME.match(n)) and not _pid_running(int(m.group(1)))]
+
+
 def remove_stale_temp_files(folder: str | Path) -> list[Path]:
     """Remove (and return) the temporary files in ``folder`` whose process ``PID`` no longer runs."""
     removed: list[Path] = []
-    try:
-        names = os.listdir(folder)
-    except OSError:
-        return removed
-    for name in names:  # one folder listing
-        m = _TMP_NAME.match(name)
-        if m is None or _pid_running(int(m.group(1))):
-            continue
-        p = Path(folder) / name
+    for p in stale_temp_files(folder):
         with suppress(OSError):
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
