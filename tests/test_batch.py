@@ -168,6 +168,10 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(scheduler, muct_slic
     assert f"(10 units); this run: {10 - done_at_kill} units, " in stdout
     _same(batch.read(out), expected)
     assert not list(out.rglob(".candidefit-tmp-*"))
+    deadline = time.monotonic() + 10  # the run ended: its fork server and workers too
+    while time.monotonic() < deadline and _group_alive(r.pid):
+        time.sleep(0.1)
+    assert not _group_alive(r.pid)
 
 
 def _group_alive(pgid: int) -> bool:
@@ -187,8 +191,12 @@ def _children() -> set[int]:
 
 @pytest.mark.slow
 def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_slice, model, tmp_path):
-    """Without a scheduler run() starts 2 local workers and leaves no process behind, also when
-    interrupted (KeyboardInterrupt from the progress callback); the interrupted run resumes."""
+    """Without a scheduler run() starts 2 local workers and leaves no process behind (but the fork
+    server, one per process), also when interrupted (KeyboardInterrupt from the progress callback);
+    the interrupted run resumes."""
+    from candidefit.batch.runner import start_fork_server
+
+    start_fork_server()
     before = _children()
     lines: list[str] = []
     s = batch.run([muct_slice], tmp_path / "a", BatchConfig(chunk_size=45), workers=2, model=model,

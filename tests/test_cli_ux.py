@@ -643,7 +643,7 @@ def test_evaluate_semantics_prints_and_writes_through_the_shared_run(monkeypatch
     written = json.loads((out / "results.json").read_text())
     assert written == {"faces": 3, "outputs": {"files": [
         {"name": "report.md", "bytes": len(md), "sha256": hashlib.sha256(md).hexdigest()}],
-        "manifest_sha256": written["outputs"]["manifest_sha256"]}}
+        "manifest": "results.json", "manifest_sha256": written["outputs"]["manifest_sha256"]}}
     assert main(["evaluate", "semantics", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"faces": None}
 

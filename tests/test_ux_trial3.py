@@ -104,7 +104,8 @@ def test_formats_md_names_every_key_of_a_fits_outputs():
     text = (Path(__file__).resolve().parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
     start = text.index("`outputs`\n(")
     listed = set(re.findall(r"`(\w+)`", text[start + 10:text.index(")", start + 10)]))
-    assert listed == {"name", "json", "overlay", "meshes", "mesh_frame", "gltf", "openface", "files", "manifest_sha256"}
+    assert listed == {"name", "json", "overlay", "meshes", "mesh_frame", "gltf", "openface", "files", "manifest",
+                      "manifest_sha256"}
 
 
 def test_demo_images_help_names_the_variable_and_where_the_default_is(capsys):

@@ -34,9 +34,13 @@ __all__ = ["BatchHooks", "BatchSummary", "run", "BatchPlugin", "SCHEDULER_TIMEOU
 #: Seconds to wait for a scheduler given by address before giving up.
 SCHEDULER_TIMEOUT_S = 10.0
 #: Dask settings of the local cluster :func:`run` starts: no worker profiler, a 1 s tick, workers
-#: forked from the client (docs/batch.md, "Where the time goes"); a given scheduler keeps its own.
+#: forked by the fork server of :func:`start_fork_server` (docs/batch.md, "Where the time goes"); a
+#: given scheduler keeps its own.
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-                        "distributed.worker.multiprocessing-method": "fork"}
+                        "distributed.worker.multiprocessing-method": "forkserver"}
+#: The modules the fork server imports once for every worker it forks.
+FORK_SERVER_PRELOAD = ["distributed", "pyarrow.parquet", "candidefit.batch.work", "candidefit.fit.fitter",
+                       "candidefit.fit.schemes"]
 
 
 try:  # the plugin must be a WorkerPlugin for Client.register_plugin (Dask is an optional extra)
@@ -114,7 +118,8 @@ def _cluster(scheduler: str | None, workers: int | None) -> Iterator[SimpleNames
             import dask
             from distributed import LocalCluster
 
-            with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # (the workers inherit both)
+            start_fork_server()
+            with quiet_forks(), dask.config.set(LOCAL_CLUSTER_CONFIG):  # a Ctrl-C held back till it has started
                 c.cluster = LocalCluster(n_workers=workers or usable_cpus(), threads_per_worker=1, processes=True,
                                          host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                          silence_logs=logging.ERROR, worker_dashboard_address=None)
@@ -135,6 +140,28 @@ def _cluster(scheduler: str | None, workers: int | None) -> Iterator[SimpleNames
         finally:
             for lg, level in levels:
                 lg.setLevel(level)
+
+
+def start_fork_server() -> None:
+    """Start multiprocessing's fork server for the local cluster's workers, once per process: a new
+    interpreter importing :data:`FORK_SERVER_PRELOAD` once, from which each worker is forked (single
+    threaded: no lock of the client's threads is copied into a worker, as a fork of the client
+    would). Started with SIGINT ignored (from the main thread), which it and its workers keep: a Ctrl-C
+    is the client's to handle, without a worker's traceback."""
+    import multiprocessing
+    import signal
+    import threading
+    from multiprocessing import forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(FORK_SERVER_PRELOAD)
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited through exec; a handler is not)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 #: The loggers silenced while a cluster shuts down (and their children).

@@ -121,15 +121,13 @@ def finish_killed_commits(folder: str | Path) -> list[str]:
     in with them, the newest first (roll forward). Run before the killed run's temporary files are
     removed; the names of the manifests put in place."""
     folder = Path(folder)
-    temps = stale_temp_files(folder)
-    pending = [(t.stat().st_mtime_ns, t, doc) for t in temps
-               if t.suffix == ".json" and (doc := _manifest_doc(t)) is not None
-               and isinstance(doc["outputs"].get("manifest"), str)]
-    if not pending:
-        return []
-    by_sha = {_sha256(t)[1]: t for t in temps if t.is_file() and not t.is_symlink()}
-    finished = []
-    with _folder_lock(folder), signals_deferred():
+    finished: list[str] = []
+    with _folder_lock(folder), signals_deferred(), suppress(OSError):  # (a file gone meanwhile: left as is)
+        temps = stale_temp_files(folder)
+        pending = [(t.stat().st_mtime_ns, t, doc) for t in temps
+                   if t.suffix == ".json" and (doc := _manifest_doc(t)) is not None
+                   and isinstance(doc["outputs"].get("manifest"), str)]
+        by_sha = {_sha256(t)[1]: t for t in temps if pending and t.is_file() and not t.is_symlink()}
         for _, tmp, doc in sorted(pending, key=lambda p: p[0], reverse=True):
             name = doc["outputs"]["manifest"]
             if os.sep in name or os.path.lexists(folder / name) or not tmp.exists():

@@ -216,9 +216,9 @@ os.register_at_fork(after_in_child=_after_fork_in_child)
 
 @contextmanager
 def quiet_forks() -> Iterator[None]:
-    """Processes forked while inside (a Dask cluster's or a :class:`~candidefit.util.workers.WorkerPool`'s
-    workers) ignore SIGINT and take SIGTERM's default action, with no wake-up fd: a Ctrl-C or a SIGTERM
-    to the process group is the parent's to handle, without a worker's traceback. The parent's own
+    """Processes forked while inside (a :class:`~candidefit.util.workers.WorkerPool`'s workers) ignore
+    SIGINT and take SIGTERM's default action, with no wake-up fd: a Ctrl-C or a SIGTERM to the process
+    group is the parent's to handle, without a worker's traceback. The parent's own
     SIGINT/SIGTERM are held back meanwhile (a signal inside the fork handlers would leave the logging
     lock taken) and delivered on leaving: raised inside :func:`signals_raise`, else given to the
     handler in place (main thread only)."""
