@@ -8,6 +8,7 @@ times out the child only, and the child's file descriptor 2 is read, so C-level 
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import json
 import os
@@ -190,14 +191,18 @@ def test_a_killed_runs_temp_file_goes_while_its_process_is_still_a_zombie(tmp_pa
         p.wait()
 
 
+def _commit_x(folder: Path, tag: bytes) -> Path:
+    """Commit the set ``x.json`` of 3 files ``x_a/b/c.bin`` (bytes: ``tag`` + name), ``writer``: ``tag``."""
+    with FileSet(folder, "x.json") as fs:
+        for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
+            fs.temp(name).write_bytes(tag + name.encode())
+        return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
+
+
 def test_a_commit_that_fails_halfway_leaves_the_previous_set(tmp_path):
     """A file of the set that cannot be renamed (a folder now stands at its name): the error names it,
     and the previous manifest and files are back as they were, no temporary file left."""
-    def commit(tag: bytes):
-        with FileSet(tmp_path, "x.json") as fs:
-            for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
-                fs.temp(name).write_bytes(tag + name.encode())
-            return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
+    commit = functools.partial(_commit_x, tmp_path)
 
     commit(b"A")
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
@@ -220,11 +225,7 @@ def test_a_commit_killed_between_its_renames_is_finished_by_the_next_run(tmp_pat
     commit refuses; no temporary file is left."""
     import candidefit.io.fileset as fileset
 
-    def commit(tag: bytes):
-        with FileSet(tmp_path, "x.json") as fs:
-            for name in ("x_a.bin", "x_b.bin", "x_c.bin"):
-                fs.temp(name).write_bytes(tag + name.encode())
-            return fs.commit({"candidefit_version": "0", "outputs": {"files": fs.listing()}, "writer": tag.decode()})
+    commit = functools.partial(_commit_x, tmp_path)
 
     commit(b"A")
     pid = os.fork()
