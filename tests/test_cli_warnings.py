@@ -213,7 +213,7 @@ def test_track_prints_one_warning_count_summary_per_video(shared_dir, tmp_path, 
                         "(landmarks_outside_image 1, no_head_pose 2)",
                         f"candidefit: warning: {clip}: the shape was never fixed: 3 frames with a face, 10 needed; "
                         "each frame kept its own shape",
-                        "candidefit: warning: the fitted mesh folds (e_flip > 0) on 3 of 4 frames (0, 2, 3)"]
+                        f"candidefit: warning: {clip}: the fitted mesh folds (e_flip > 0) on 3 of 4 frames (0, 2, 3)"]
 
 
 def test_demo_prints_each_face_warning_and_fails_a_non_finite_face(shared_dir, tmp_path, monkeypatch, capsys):

@@ -380,7 +380,9 @@ def test_parse_identity(model, tmp_path):
     person.write_text(json.dumps({"images": [], "same_person": {"shape": [0.5] * 14}}))
     assert parse_identity(str(person), 10, True, model)[0].tolist() == [0.5] * 14
     for value, message in [("frames:0", "--identity frames:N needs a whole number N >= 1, got 'frames:0'"),
-                           (str(tmp_path / "none.json"), "none.json: --identity shape file not found"),
+                           (str(tmp_path / "none.json"), "none.json: --identity must be auto, frames:N or a fit's "
+                                                           "JSON file: no such file"),
+                           ("Auto", "^Auto: --identity must be auto, frames:N or a fit's JSON file: no such file$"),
                            (str(tmp_path), "is a directory, not a --identity shape file")]:
         with pytest.raises(InputError, match=message):
             parse_identity(value, 10, True, model)

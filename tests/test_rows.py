@@ -174,6 +174,6 @@ def test_cli_track_json_and_warning_line_name_the_frames_warnings(model, warned_
                                 "(landmarks_outside_image 1)",
                                 f"candidefit: warning: {clip}: the shape was never fixed: 1 frame with a face, 10 "
                                 "needed; each frame kept its own shape",
-                                "candidefit: warning: the tracked face was lost on frames 2, 3: no face detected "
-                                "there overlaps its box, so another face is tracked from there, its shape settled "
-                                "anew"]  # frame 2's face is 3000 px away
+                                f"candidefit: warning: {clip}: the tracked face was lost on frames 2, 3: no face "
+                                "detected there overlaps its box, so another face is tracked from there, its shape "
+                                "settled anew"]  # frame 2's face is 3000 px away

@@ -54,8 +54,9 @@ def test_a_face_moving_steadily_is_tracked_ahead_not_redetected_on_every_frame(s
 
 
 def test_view_output_is_a_folder_or_an_html_name(shared_dir, model, model_path, tmp_path, capsys):
-    """``view -o FOLDER`` writes FOLDER/SOURCE.html; ``-o NAME`` without .html is refused, exit 2, and
-    writes nothing (trial 5: ``-o myview`` wrote an extension-less HTML file)."""
+    """``view -o FOLDER`` writes FOLDER/SOURCE.html, a missing FOLDER (a name without a suffix) made
+    (trial 9: ``-o new/sub/``); ``-o NAME.png`` is refused, exit 2, and writes nothing (trial 5:
+    ``-o myview`` wrote an extension-less HTML file)."""
     from candidefit.cli.app import main
     from view_inputs import write_result
 
@@ -65,10 +66,11 @@ def test_view_output_is_a_folder_or_an_html_name(shared_dir, model, model_path, 
     assert main(["view", str(src), "-o", str(folder), "--model", str(model_path)]) == 0
     assert [p.name for p in folder.iterdir()] == ["einstein.html"]
     assert "(1 frame" in capsys.readouterr().out
-    for name in ("myview", "page.png"):
-        assert main(["view", str(src), "-o", str(tmp_path / name), "--model", str(model_path)]) == 2
-        assert "give a name ending in .html" in capsys.readouterr().err
-        assert not (tmp_path / name).exists()
+    assert main(["view", str(src), "-o", str(tmp_path / "new" / "sub"), "--model", str(model_path)]) == 0
+    assert [p.name for p in (tmp_path / "new" / "sub").iterdir()] == ["einstein.html"]
+    assert main(["view", str(src), "-o", str(tmp_path / "page.png"), "--model", str(model_path)]) == 2
+    assert "give a name ending in .html" in capsys.readouterr().err
+    assert not (tmp_path / "page.png").exists()
 
 
 def test_smoothed_actions_carry_smoothed_standard_errors(shared_dir, model, tmp_path):

@@ -100,7 +100,7 @@ def batch(
         config = BatchConfig(options=options, detector=detector, all_faces=all_faces, min_score=detection.min_score,
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
                              video_chunk=video_chunk, max_pixels=max_px, group=group, overlays=overlays)
-        partial = (lambda s: _print_json(_cli_words(s))) if json_out else None  # --json: one object, even then
+        partial = (lambda s: _print_json(_cli_words(s))) if json_out else _interrupted_line  # --json: one object
         summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
                       resume=not restart, retry_failed=retry_failed, model=m,
                       hooks=BatchHooks(bar, stderr_line, warning_line, partial))
@@ -111,6 +111,12 @@ def _cli_words(s) -> dict:
     """The summary ``s`` as a dict, its ``failed`` lines in the command line's words (the rows keep the
     library's: :func:`cli_message` names a flag where they name an argument)."""
     return {**s.to_dict(), "failed": [cli_message(CandidefitError(line)) for line in s.failed]}
+
+
+def _interrupted_line(s) -> None:
+    """What an interrupted run kept (before ``candidefit: interrupted``)."""
+    stderr_line(f"batch: interrupted; {counted(s.faces, 'face')} in {s.output} so far (this run: "
+                f"{s.units_run} of {counted(s.units, 'unit')}); the same command resumes")
 
 
 def _report(s, json_out: bool) -> None:

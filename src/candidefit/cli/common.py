@@ -104,7 +104,8 @@ def cli_message(exc) -> str:
 FLAG_WORDS = {"resume=False": "--restart", "retry_failed=True": "--retry-failed", "(image_size)": "(--image-size)",
               ": max_pixels ": ": --max-pixels ", "at least min_score (": "at least --min-score (",
               "a lower min_score)": "a lower --min-score)", "give focal_length": "give --focal-length",
-              "(camera='pinhole' does)": "(--camera pinhole does)", "with overlays=False": "without --overlays"}
+              "(camera='pinhole' does)": "(--camera pinhole does)", "with overlays=False": "without --overlays",
+              ": detect_every ": ": --detect-every "}
 
 
 def flagged(message: str) -> str:

@@ -4,6 +4,7 @@ with one shared shape (issue 23, :meth:`candidefit.fit.fitter.Fitter.fit_person`
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from pathlib import Path
 
@@ -92,6 +93,8 @@ def parse_identity(value: str | None, settle_frames: int, share_shape: bool, mod
             raise InputError(f"--identity frames:N needs a whole number N >= 1, got {value!r}")
         ignored(given, f"--identity {value} fixes the shape from the first {n} frames")
         return "joint", int(n)
+    if not os.path.lexists(value):
+        raise InputError("--identity must be auto, frames:N or a fit's JSON file: no such file", value)
     shape = _shape_file(Path(value), model)
     ignored(given, "--identity FILE holds its shape from the first frame")
     return shape, None

@@ -470,8 +470,8 @@ class _TrackJob(_Tally):
         if by_code:
             warning_line(f"{video}: sanity-check warnings on {sum(1 for r in res.rows if r.get('warnings'))} of "
                          f"{res.n_frames} frames (" + ", ".join(f"{c} {len(f)}" for c, f in by_code.items()) + ")")
-        for w in res.warnings:
-            warning_line(w)
+        for w in res.warnings:  # each naming the video
+            warning_line(w if w.startswith(f"{video}:") else f"{video}: {w}")
         if not res.complete:
             extra = [res.files[k] for k in ("openface", "gltf") if res.files.get(k)]  # asked for, partial too
             written = (res.files["table"] + extra + [res.files["json"]]) if res.files["json"] else []

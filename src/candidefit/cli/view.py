@@ -3,6 +3,7 @@ one line ``candidefit: error: FILE: what is missing``, exit status 2)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
@@ -15,8 +16,8 @@ __all__ = ["view"]
 
 def view(
     source: Path = typer.Argument(..., help="A result NAME.json (fit) or a NAME_track.csv or .parquet (track)."),
-    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file, or a folder for it (default: "
-                                       "SOURCE with the suffix .html)."),
+    output: Path | None = typer.Option(None, "--output", "-o", help="The HTML file, or a folder for it (a name "
+                                       "without a suffix: made if missing; default: SOURCE with the suffix .html)."),
     serve: bool = typer.Option(False, "--serve", help="Also serve the page on 127.0.0.1 (Ctrl-C stops)."),
     port: int = typer.Option(0, "--port", min=0, max=65535, help="Port of --serve (0: a free one)."),
     face: int = typer.Option(0, "--face", min=0, help="Which face of a photo result (0: the picked face)."),
@@ -58,8 +59,9 @@ def view(
 
 
 def _page_path(source: Path, output: Path | None) -> Path:
-    """The page's file: SOURCE.html, the same name in a folder given as ``-o``, or ``-o``."""
-    if output is None or output.is_dir():
+    """The page's file: SOURCE.html, the same name in a folder given as ``-o`` (one to make: a name
+    without a suffix), or ``-o``."""
+    if output is None or output.is_dir() or not (output.suffix or os.path.lexists(output)):
         return (output or source.parent) / source.with_suffix(".html").name
     return output
 

@@ -111,6 +111,9 @@ class TrackOptions:
         if name is not None and (not isinstance(name, str) or name in ("", ".", "..")
                                  or any(c in name for c in "/\\\0")):
             raise InputError(f"name must be a plain file name (no folder), got {name!r}", param="name")
+        if self.identity is not None and not self.share_shape:
+            raise InputError("identity holds one shape for the whole video, and share_shape=False fixes none: "
+                             "drop one of them", param="identity")
         if self.manifest is not None and not (isinstance(self.manifest, dict)
                                               and all(isinstance(k, str) for k in self.manifest)):
             raise InputError(f"manifest must be a dict of str keys or None, got {self.manifest!r}", param="manifest")
@@ -240,6 +243,10 @@ def track_video(
     with warnings.catch_warnings(record=True) as wlist:
         warnings.simplefilter("always")
         frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
+        if every != track.detect_every and track.detect_every != DETECT_EVERY_DEFAULT:
+            warnings.warn(f"detect_every {track.detect_every} is not used: the detector "
+                          f"{getattr(detector, 'name', type(detector).__name__)} places no "
+                          "landmarks in a known box, so it detects on every frame", UserWarning, stacklevel=2)
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
         stem = track.name if track.name is not None else output_name(video.stem)[0]
