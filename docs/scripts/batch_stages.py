@@ -11,8 +11,7 @@ new Python process that does what a program using the library would: import cand
 the table, one warm-up fit, then 2 forked processes, each fitting half of the faces with
 ``Fitter.fit_many`` (one Fitter per set of available points; ``start_workers`` would start a pool
 per Fitter) and ``pose.to_dict()`` per face. CPU: user + sys of the whole process tree
-(``RUSAGE_CHILDREN``, this process the subreaper of the batch's fork server and its workers); wall
-from start to exit (the cluster's start-up included).
+(``RUSAGE_CHILDREN``); wall from start to exit (the cluster's start-up included).
 
     python docs/scripts/batch_stages.py [FILE] [--faces N] [--end-to-end N] [--chunk-size N]
 """
@@ -143,18 +142,6 @@ def fit_many_stages(model, units) -> dict:
 
 
 def _children_cpu() -> float:
-    """CPU of the ended descendants: this process is their subreaper (Linux), so the orphans (the
-    batch's fork server and the workers it forked) are reaped here and counted too."""
-    import ctypes
-
-    ctypes.CDLL(None).prctl(36, 1)  # PR_SET_CHILD_SUBREAPER
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:  # the orphans end soon after their client: reap them all
-        try:
-            if os.waitpid(-1, os.WNOHANG)[0] == 0:
-                time.sleep(0.05)
-        except ChildProcessError:
-            break
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
 
@@ -166,8 +153,7 @@ def batch_end_to_end(path: str, workers: int, chunk_size: int) -> dict:
                "--chunk-size", str(chunk_size)]
         c0, t0 = _children_cpu(), time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        wall = time.perf_counter() - t0
-        return {"wall_s": wall, "cpu_s": _children_cpu() - c0}
+        return {"wall_s": time.perf_counter() - t0, "cpu_s": _children_cpu() - c0}
 
 
 def fit_many_end_to_end(path: str, workers: int, faces: int | None, chunk_size: int) -> dict:

@@ -164,6 +164,17 @@ def start_fork_server() -> None:
         signal.signal(signal.SIGINT, before)
 
 
+def stop_fork_server() -> None:
+    """Stop the fork server of :func:`start_fork_server` and wait for it (its CPU, and its workers',
+    then counts as this process's children's, as ``/usr/bin/time`` reports); the next local cluster
+    starts it again. multiprocessing has no public stop: ``_stop`` closes the server's alive pipe
+    and waits for it (CPython 3.4+)."""
+    from multiprocessing import forkserver
+
+    with suppress(OSError, AttributeError):
+        forkserver._forkserver._stop()  # type: ignore[attr-defined]
+
+
 #: The loggers silenced while a cluster shuts down (and their children).
 _SHUTDOWN_LOGGERS = ("distributed", "tornado", "asyncio")
 

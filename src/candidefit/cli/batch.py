@@ -79,6 +79,7 @@ def batch(
 ):
     """Fit every face of a collection on Dask into a resumable Parquet dataset (one row per face)."""
     from candidefit.batch import BatchConfig, BatchHooks, DetectorSpec, run
+    from candidefit.batch.runner import stop_fork_server
     from candidefit.model.lookup import load_model
     from candidefit.util.workers import capped_jobs
 
@@ -101,9 +102,12 @@ def batch(
                              every=every, image_size=image_size, scheme=scheme, chunk_size=chunk_size,
                              video_chunk=video_chunk, max_pixels=max_px, group=group, overlays=overlays)
         partial = (lambda s: _print_json(_cli_words(s))) if json_out else _interrupted_line  # --json: one object
-        summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
-                      resume=not restart, retry_failed=retry_failed, model=m,
-                      hooks=BatchHooks(bar, stderr_line, warning_line, partial))
+        try:
+            summary = run([str(p) for p in inputs], output, config, scheduler=scheduler, workers=workers,
+                          resume=not restart, retry_failed=retry_failed, model=m,
+                          hooks=BatchHooks(bar, stderr_line, warning_line, partial))
+        finally:
+            stop_fork_server()  # waited for: its workers' CPU is the command's (/usr/bin/time)
     _report(summary, json_out)
 
 
