@@ -233,6 +233,22 @@ def test_local_cluster_is_shut_down_on_success_and_on_interrupt(scheduler, muct_
     _same(batch.read(tmp_path / "b"), batch.read(tmp_path / "a"))
 
 
+@pytest.mark.slow
+def test_a_script_without_a_main_guard_runs_once(dask_env, muct_slice, model_path, tmp_path):
+    """A script calling batch.run at its top level (no ``if __name__ == "__main__":``) works, and its
+    top level runs once: the fork server's workers do not run the client's script again."""
+    script = tmp_path / "unguarded.py"
+    script.write_text("import candidefit\nimport candidefit.batch as b\n"
+                      "print('top level ran', flush=True)\n"
+                      f"m = candidefit.load_model({str(model_path)!r})\n"
+                      f"s = b.run([{str(muct_slice)!r}], {str(tmp_path / 'out')!r}, b.BatchConfig(chunk_size=45), "
+                      "workers=2, model=m, hooks=b.BatchHooks(warn=lambda m: None))\n"
+                      "print('faces', s.faces)\n")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == ["top level ran", "faces 90"], r.stdout
+
+
 def _wait_no_children(before: set[int], seconds: float = 10) -> bool:
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:

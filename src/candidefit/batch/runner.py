@@ -39,8 +39,8 @@ SCHEDULER_TIMEOUT_S = 10.0
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                         "distributed.worker.multiprocessing-method": "forkserver"}
 #: The modules the fork server imports once for every worker it forks.
-FORK_SERVER_PRELOAD = ["distributed", "pyarrow.parquet", "candidefit.batch.work", "candidefit.fit.fitter",
-                       "candidefit.fit.schemes"]
+FORK_SERVER_PRELOAD = ["candidefit.batch.forkserver_main", "distributed", "pyarrow.parquet", "candidefit.batch.work",
+                       "candidefit.fit.fitter", "candidefit.fit.schemes"]
 
 
 try:  # the plugin must be a WorkerPlugin for Client.register_plugin (Dask is an optional extra)
@@ -147,21 +147,41 @@ def start_fork_server() -> None:
     interpreter importing :data:`FORK_SERVER_PRELOAD` once, from which each worker is forked (single
     threaded: no lock of the client's threads is copied into a worker, as a fork of the client
     would). Started with SIGINT ignored (from the main thread), which it and its workers keep: a Ctrl-C
-    is the client's to handle, without a worker's traceback."""
+    is the client's to handle, without a worker's traceback; the workers do not run the client's main
+    script again (:mod:`candidefit.batch.forkserver_main`)."""
     import multiprocessing
     import signal
     import threading
-    from multiprocessing import forkserver
+    from multiprocessing import forkserver, spawn
+
+    from candidefit.batch.forkserver_main import CLIENT_MAIN_VAR
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(FORK_SERVER_PRELOAD)
-    if threading.current_thread() is not threading.main_thread():
-        forkserver.ensure_running()
-        return
-    before = signal.signal(signal.SIGINT, signal.SIG_IGN)  # (inherited through exec; a handler is not)
+    main = spawn.get_preparation_data("candidefit").get("init_main_from_path")  # a script's (None: -m, a REPL)
+    in_main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None  # (inherited through exec)
     try:
-        forkserver.ensure_running()
+        with _environ(CLIENT_MAIN_VAR, main):  # read by forkserver_main in the fork server
+            forkserver.ensure_running()
     finally:
-        signal.signal(signal.SIGINT, before)
+        if in_main:
+            signal.signal(signal.SIGINT, before)
+
+
+@contextmanager
+def _environ(name: str, value: str | None) -> Iterator[None]:
+    """``os.environ[name]`` set to ``value`` (None: left as it is) inside the block."""
+    old = os.environ.get(name)
+    if value is not None:
+        os.environ[name] = value
+    try:
+        yield
+    finally:
+        if value is not None:
+            if old is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = old
 
 
 def stop_fork_server() -> None:
