@@ -122,6 +122,8 @@ def finish_killed_commits(folder: str | Path) -> list[str]:
     removed; the names of the manifests put in place."""
     folder = Path(folder)
     finished: list[str] = []
+    if not any(t.suffix == ".json" for t in stale_temp_files(folder)):
+        return finished  # nothing a killed commit left (every run's start): no lock taken
     with _folder_lock(folder), signals_deferred(), suppress(OSError):  # (a file gone meanwhile: left as is)
         temps = stale_temp_files(folder)
         pending = [(t.stat().st_mtime_ns, t, doc) for t in temps

@@ -245,7 +245,7 @@ def track_video(
         frames = iter_video_frames(video) if frames is None else frames  # raises on a missing/corrupt video
         if every != track.detect_every and track.detect_every != DETECT_EVERY_DEFAULT:
             warnings.warn(f"detect_every {track.detect_every} is not used: the detector "
-                          f"{getattr(detector, 'name', type(detector).__name__)} places no "
+                          f"{_detector_name(detector)} places no "
                           "landmarks in a known box, so it detects on every frame", UserWarning, stacklevel=2)
         fps, total, max_frames = frames.fps, frames.frame_count, track.max_frames
         out_dir = check_output_dir(out_dir)
@@ -297,6 +297,11 @@ def _warn_variable_rate(video: Path, times: list[float], fps: float) -> None:
                   f"variable frame rate): the overlay video is written at the container's constant {fps:.3g} fps "
                   f"(the frames' mean rate is {mean}), so it does not keep their times; the table's time_s does",
                   stacklevel=2)
+
+
+def _detector_name(detector) -> str:
+    """How the manifest and the warnings name a detector: its ``name``, else its class."""
+    return getattr(detector, "name", type(detector).__name__)
 
 
 def _check_identity(identity, model: CandideModel):
@@ -461,7 +466,7 @@ class _FrameLoop:
         the ``settle_frames`` (None: no shape pooled) and the frames a pinhole camera's held focal
         length was estimated on (``focal_frames``; None: given, or not a pinhole camera)."""
         given = None if self.given is None else dict(zip(self.model.shape_unit_names, self.given.tolist(), strict=True))
-        return {"detector": getattr(self.detector, "name", type(self.detector).__name__), "scheme": self.scheme,
+        return {"detector": _detector_name(self.detector), "scheme": self.scheme,
                 "detect_scale": getattr(self.detector, "detect_scale", None),
                 "identity": self.identity if given is None else given,
                 "settle_frames": self.settle_frames if given is None else None, "focal_frames": self.focal_frames}
